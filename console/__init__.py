@@ -1,0 +1,1 @@
+"""sonarservo operator console (Textual). Renders telemetry and sends commands; computes nothing."""

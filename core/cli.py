@@ -1,0 +1,44 @@
+"""The ``sonarservo`` command: one entry point, subcommands dispatched lazily.
+
+Each subcommand lives in the module that owns it, as ``main(argv) -> int``; importing this
+module imports none of them, so ``sonarservo decode`` never loads Textual or the simulator.
+"""
+from __future__ import annotations
+
+import importlib
+import sys
+
+SUBCOMMANDS = {
+    "console": ("console.app", "main", "start the operator console (default: on the built-in simulator)"),
+    "run": ("core.runner", "main", "run a scenario headless in lockstep simulation and report metrics"),
+    "core": ("core.server", "main", "run a core with no console, listening for consoles"),
+    "vehicle": ("sim.virtual", "main", "run a virtual vehicle that speaks the real device protocols"),
+    "decode": ("core.protocols.decode", "main", "decode a device recording to JSON lines"),
+}
+
+
+def _usage() -> str:
+    lines = ["usage: sonarservo [SUBCOMMAND] [ARGS...]", "", "subcommands:"]
+    for name, (_, _, text) in SUBCOMMANDS.items():
+        lines.append(f"  {name:<9} {text}")
+    lines.append("")
+    lines.append("With no subcommand, starts the console. 'sonarservo SUBCOMMAND -h' for its options.")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] in ("-h", "--help"):
+        print(_usage())
+        return 0
+    name = argv.pop(0) if argv and not argv[0].startswith("-") else "console"
+    if name not in SUBCOMMANDS:
+        print(f"sonarservo: unknown subcommand {name!r}\n\n{_usage()}", file=sys.stderr)
+        return 2
+    module, func, _ = SUBCOMMANDS[name]
+    rc = getattr(importlib.import_module(module), func)(argv)
+    return int(rc or 0)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,49 @@
+"""The link interface between the core and a vehicle, simulated or real.
+
+The core cannot tell a :class:`~sim.link.SimLink` from a hardware link except by timing: both
+deliver timestamped samples and take thrust commands.
+"""
+from __future__ import annotations
+
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+from core.messages import LinkHealth, Sample
+
+
+@runtime_checkable
+class Link(Protocol):
+    """What the engine needs from a vehicle.
+
+    ``poll`` returns every sample that has arrived since the previous call, oldest first,
+    each stamped with its measurement time. ``send_tau`` takes X, Y, Z, N (N, N m); a
+    disarmed link must apply zero thrust whatever it is sent. ``arm``/``disarm`` ask the
+    autopilot (or the simulated thrusters) to change state; the engine treats the link's
+    reported state as the truth.
+    """
+
+    def now(self) -> float:
+        """Current time on the link's clock, s."""
+
+    def poll(self) -> list[Sample]:
+        ...
+
+    def send_tau(self, tau: np.ndarray) -> None:
+        ...
+
+    def arm(self) -> None:
+        ...
+
+    def disarm(self) -> None:
+        ...
+
+    @property
+    def armed(self) -> bool:
+        ...
+
+    def health(self) -> dict[str, LinkHealth]:
+        ...
+
+    def close(self) -> None:
+        ...

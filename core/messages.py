@@ -1,0 +1,172 @@
+"""Messages between the parts of the system: small frozen dataclasses.
+
+Every sample carries ``t``, the time it was *measured* (seconds on the clock that drives the
+core: simulation time in lockstep and paced runs, ``time.monotonic()`` on hardware), not the
+time it was read. SI units throughout; angles in radians.
+
+Frames: body {b} x forward, y starboard, z down, origin at the centre of buoyancy (CO).
+Wall frame {I} (paper Fig. 2): origin on the wall, x into the wall, z down, y = z x x
+along the wall. ``x`` in a :class:`WallFix` is the *distance* from the sonar to the wall
+(positive), and ``psi`` the vehicle's yaw in {I}: 0 when the sonar faces the wall square on,
+clockwise (seen from above) positive.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass(frozen=True, slots=True)
+class DvlSample:
+    """Bottom-track velocity of the vehicle over the ground, body frame.
+
+    Attributes
+    ----------
+    t : float
+        Measurement time, s.
+    u, v, w : float
+        Body velocity, m/s (surge, sway, heave; x fwd, y stbd, z down). NaN when invalid.
+    valid : bool
+        False when bottom lock is lost (then u, v, w are NaN).
+    altitude : float
+        Mean bottom range, m (NaN if unknown).
+    """
+
+    t: float
+    u: float
+    v: float
+    w: float
+    valid: bool = True
+    altitude: float = float("nan")
+
+
+@dataclass(frozen=True, slots=True)
+class GyroSample:
+    """Yaw rate from the fibre-optic gyro (body z axis, clockwise seen from above positive)."""
+
+    t: float
+    r: float  # rad/s
+    valid: bool = True
+
+
+@dataclass(frozen=True, slots=True)
+class AttitudeSample:
+    """Roll, pitch, yaw (ZYX Euler, NED), rad."""
+
+    t: float
+    phi: float
+    theta: float
+    psi: float
+
+
+@dataclass(frozen=True, slots=True)
+class DepthSample:
+    """Depth of the vehicle origin below the free surface, m (NED z)."""
+
+    t: float
+    z: float
+
+
+@dataclass(frozen=True, slots=True)
+class WallTruth:
+    """Ground truth carried by simulated frames, for scoring only (never fed to the core).
+
+    x : float  distance from the sonar to the wall along the wall normal, m
+    psi : float  yaw of the vehicle relative to the wall normal in {I}, rad
+    """
+
+    x: float
+    psi: float
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class SonarFrame:
+    """One beamformed imaging-sonar frame.
+
+    Attributes
+    ----------
+    t : float
+        Capture time, s (the frame reaches the core later, after the sonar's latency).
+    image : ndarray, shape (n_bins, n_beams), uint8
+        Intensities, range-major: row k is range bin k.
+    bearings : ndarray, shape (n_beams,), float64
+        Bearing of each beam, rad, positive to starboard, increasing with the column.
+    range_start : float
+        Range of the near edge of bin 0, m.
+    bin_m : float
+        Range resolution, m per bin. Bin k is centred at ``range_start + (k + 0.5) * bin_m``.
+    truth : WallTruth or None
+        True wall pose at capture time (simulator only).
+    source : str
+        Where the frame came from ("sim", "oculus", "glf").
+    """
+
+    t: float
+    image: np.ndarray
+    bearings: np.ndarray
+    range_start: float
+    bin_m: float
+    truth: WallTruth | None = None
+    source: str = "sim"
+
+    @property
+    def n_bins(self) -> int:
+        return int(self.image.shape[0])
+
+    @property
+    def n_beams(self) -> int:
+        return int(self.image.shape[1])
+
+    @property
+    def range_max(self) -> float:
+        return self.range_start + self.n_bins * self.bin_m
+
+    def bin_ranges(self) -> np.ndarray:
+        """Centre range of every bin, m, shape (n_bins,)."""
+        return self.range_start + (np.arange(self.n_bins) + 0.5) * self.bin_m
+
+
+@dataclass(frozen=True, slots=True)
+class AutopilotState:
+    """What the autopilot reports about itself (MAVLink HEARTBEAT)."""
+
+    t: float
+    armed: bool
+    mode: str = ""
+
+
+Sample = DvlSample | GyroSample | AttitudeSample | DepthSample | SonarFrame | AutopilotState
+
+
+@dataclass(frozen=True, slots=True)
+class LinkHealth:
+    """Health of one device link.
+
+    name : device name ("dvl", "gyro", "depth", "attitude", "sonar", "thrusters")
+    rate_hz : measured sample rate over the last few seconds
+    age_s : time since the last good sample, s (inf if none yet)
+    decode_errors : count of frames that failed to decode since start
+    stale : True when age_s exceeds the device's stale timeout
+    connected : False when the transport is down (port gone, socket closed)
+    detail : free text (last error)
+    """
+
+    name: str
+    rate_hz: float
+    age_s: float
+    decode_errors: int = 0
+    stale: bool = False
+    connected: bool = True
+    detail: str = ""
+
+
+@dataclass(frozen=True, slots=True)
+class ThrustCommand:
+    """Generalised force command in the actuated DOFs, body frame at CO.
+
+    tau : ndarray shape (4,): X, Y, Z (N) and N (N m).
+    """
+
+    t: float
+    tau: np.ndarray = field(default_factory=lambda: np.zeros(4))

@@ -1,0 +1,8 @@
+"""sonarservo simulator: 6-DOF vehicle, world, waves, sensors, sonar images, virtual vehicle."""
+
+
+def simulate_open_loop(params, tau, duration, dt=None):
+    """See :func:`sim.dynamics.simulate_open_loop`."""
+    from sim.dynamics import simulate_open_loop as _f
+
+    return _f(params, tau, duration, dt)
