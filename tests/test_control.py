@@ -1,0 +1,158 @@
+"""Control laws: paper eqs. 7 and 8 worked by hand, saturation, validation, convergence."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from core.control import (Gains, NominalModel, Setpoint, WallFollower, dynamic_control,
+                          kinematic_control, kinematic_control_rates, saturate)
+
+PAPER = Gains(kx=0.7, kz=0.5, kpsi=0.35, ku=0.5, kv=0.2, kw=0.5, kr=0.5)
+
+
+def simple_model() -> NominalModel:
+    """Reference vehicle with CG at CO so that M is diagonal and G = 0 (hand-computable)."""
+    return NominalModel.from_params({"r_bg": (0.0, 0.0, 0.0)})
+
+
+def test_eq7_hand_computed_level_facing_wall():
+    """x = 3.0 m with x_d = 2.5 m: {I} error e_x = -(3.0 - 2.5) = -0.5 m; z = 0.95, z_d = 0.75:
+    e_z = 0.2 m; e_psi = 0.1 rad; phi = theta = psi = 0 so J1 = I.
+    u_d = -k_x e_x = -0.7 * -0.5 = 0.35 m/s (towards the wall), v_d = ydot_d = 0.025 m/s,
+    w_d = -k_z e_z = -0.5 * 0.2 = -0.1 m/s (up), r_d = -2 * 0.35 * 1 * 0.1 = -0.07 rad/s.
+    """
+    v1_d, r_d = kinematic_control(-0.5, 0.2, 0.1, 0.0, 0.0, 0.0, 0.025, PAPER)
+    np.testing.assert_allclose(v1_d, [0.35, 0.025, -0.1], atol=1e-12)
+    assert r_d == pytest.approx(-0.07, abs=1e-12)
+
+
+def test_eq7_hand_computed_yawed_30deg():
+    """psi = 30 deg, e_x = -0.5, e_z = 0, ydot_d = 0: {I} demand [0.35, 0, 0];
+    J1^T [a, 0, 0] = [c30 a, -s30 a, 0] = [0.303109, -0.175, 0]; r_d = -2*0.35*(pi/6) = -0.366519.
+    """
+    psi = math.radians(30.0)
+    v1_d, r_d = kinematic_control(-0.5, 0.0, psi, 0.0, 0.0, psi, 0.0, PAPER)
+    np.testing.assert_allclose(v1_d, [0.303109, -0.175, 0.0], atol=1e-6)
+    assert r_d == pytest.approx(-0.366519, abs=1e-6)
+
+
+def test_eq8_hand_computed_at_rest():
+    """Model with CG at CO: M = diag(52, 80, 85, ., ., 2.9), Dl = (12, 15, 25, ., ., 2), G = 0.
+    nu = 0 (so C = 0 and D = diag(Dl)), nu_d = (0.35, 0.025, -0.1, -0.07),
+    nu_d_dot = (0.1, 0, 0, 0.05), e_x = -0.5, e_z = 0.2, e_psi = 0.1, level, psi = 0:
+    X = 52*0.1 + 12*0.35 - 0.5*(0-0.35) - (-0.5) = 5.2 + 4.2 + 0.175 + 0.5 = 10.075 N
+    Y = 15*0.025 - 0.2*(0-0.025) - 0 = 0.375 + 0.005 = 0.380 N
+    Z = 25*(-0.1) - 0.5*(0+0.1) - 0.2 = -2.5 - 0.05 - 0.2 = -2.750 N
+    N = 2.9*0.05 + 2*(-0.07) - 0.5*(0+0.07) - 0.1 = 0.145 - 0.14 - 0.035 - 0.1 = -0.130 N m
+    """
+    tau = dynamic_control(np.array([0.35, 0.025, -0.1, -0.07]), np.array([0.1, 0.0, 0.0, 0.05]),
+                          np.zeros(6), 0.0, 0.0, 0.0, -0.5, 0.2, 0.1, simple_model(), PAPER)
+    np.testing.assert_allclose(tau, [10.075, 0.380, -2.750, -0.130], atol=1e-9)
+
+
+def test_eq8_position_force_at_sonar_adds_yaw_moment():
+    """psi = 90 deg puts the {I} x error on body -y: J1^T [e_x,0,0] = [0, -e_x, 0]. With
+    e_x = -0.5 the force term is -F = (0, -0.5, 0) and its moment at the 0.35 m lever arm is
+    -0.35 * 0.5 = -0.175 N m (nu = nu_d = 0, e_psi = 0: nothing else acts).
+    """
+    tau = dynamic_control(np.zeros(4), np.zeros(4), np.zeros(6), 0.0, 0.0, math.pi / 2,
+                          -0.5, 0.0, 0.0, simple_model(), PAPER)
+    np.testing.assert_allclose(tau, [0.0, -0.5, 0.0, -0.175], atol=1e-12)
+
+
+def test_desired_rate_matches_derivative_of_eq7_along_motion():
+    """The analytic u_d_dot..r_d_dot equal a central difference of eq. 7 along exact motion."""
+    g = PAPER
+    x_d, z_d, ydot_d = 2.5, 0.75, 0.025
+    u, v, w, r = 0.2, -0.05, 0.03, 0.1
+    x0, z0, psi0 = 3.2, 0.9, 0.3
+
+    def state(t):
+        psi = psi0 + r * t
+        # integrate X_I exactly for constant body velocity and yaw rate (level)
+        def X(t):
+            return -x0 + (u * (math.sin(psi0 + r * t) - math.sin(psi0)) + v * (math.cos(psi0 + r * t) - math.cos(psi0))) / r
+        return X(t), z0 + w * t, psi
+
+    def law(t):
+        X, z, psi = state(t)
+        v1, rd = kinematic_control(X - (-x_d), z - z_d, psi, 0.0, 0.0, psi, ydot_d, g)
+        return np.array([*v1, rd])
+
+    h = 1e-5
+    num = (law(h) - law(-h)) / (2 * h)
+    X, z, psi = state(0.0)
+    v1dd, rdd = kinematic_control_rates(X + x_d, z - z_d, 0.0, 0.0, psi, ydot_d,
+                                        np.array([u, v, w]), r, g)
+    np.testing.assert_allclose([*v1dd, rdd], num, atol=1e-7)
+
+
+def test_saturation_clips_each_dof_and_flags_it():
+    tau, sat = saturate(np.array([55.0, -3.0, -41.0, 8.5]), np.array([40.0, 20.0, 40.0, 8.0]))
+    np.testing.assert_allclose(tau, [40.0, -3.0, -40.0, 8.0])
+    assert sat.tolist() == [True, False, True, True]
+
+
+def test_wall_follower_saturates_far_from_the_wall():
+    """8 m from a 2.5 m setpoint, 40 deg off: u_d = 0.7*5.5 = 3.85 m/s, far above what 40 N
+    gives; X and N are clipped to the reference limits 40 N and 8 N m... at least X."""
+    wf = WallFollower(NominalModel.from_params(), PAPER, Setpoint())
+    out = wf.step(8.0, math.radians(40), 0.75, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    assert out.tau[0] == pytest.approx(40.0)
+    assert out.saturated[0]
+    assert np.all(np.abs(out.tau) <= np.array([40.0, 20.0, 40.0, 8.0]) + 1e-12)
+    assert out.e_x == pytest.approx(5.5)
+
+
+@pytest.mark.parametrize("key,value,msg", [
+    ("kx", "abc", "kx: 'abc' is not a number"),
+    ("kx", 0.0, "kx: 0 is out of bounds (0, 5]"),
+    ("kr", 150, "kr: 150 is out of bounds (0, 100]"),
+    ("ku", float("nan"), "ku: nan is not a finite number"),
+])
+def test_gains_reject_bad_values_naming_key_value_bounds(key, value, msg):
+    with pytest.raises(ValueError) as ei:
+        Gains().replace(**{key: value})
+    assert msg in str(ei.value)
+
+
+def test_gains_replace_is_all_or_nothing():
+    g = Gains()
+    with pytest.raises(ValueError, match="kz"):
+        g.replace(kx=1.0, kz=-1.0)
+    assert g.kx == 0.7 and g.kz == 0.5  # frozen original untouched
+
+
+def test_setpoint_bounds_and_degree_edge():
+    sp = Setpoint().with_key("psi_d_deg", "10")
+    assert sp.psi_d == pytest.approx(math.radians(10.0))
+    with pytest.raises(ValueError, match=r"psi_d_deg: 60 is out of bounds \[-45, 45\] deg"):
+        Setpoint().with_key("psi_d_deg", 60)
+    with pytest.raises(ValueError, match=r"x_d: 'abc' is not a number"):
+        Setpoint().with_key("x_d", "abc")
+    with pytest.raises(ValueError, match=r"x_d: 0.1 is out of bounds"):
+        Setpoint(x_d=0.1)
+
+
+def test_nominal_model_matches_vehicle_md_derived_M():
+    """VEHICLE.md §2.1: diag 52, 80, 85, 2.664, 2.614, 2.900; M[0,4] = +1.6, M[1,3] = -1.6."""
+    M = NominalModel.from_params().M
+    np.testing.assert_allclose(np.diag(M), [52, 80, 85, 2.664, 2.614, 2.900], atol=1e-9)
+    assert M[0, 4] == pytest.approx(1.6) and M[4, 0] == pytest.approx(1.6)
+    assert M[1, 3] == pytest.approx(-1.6) and M[3, 1] == pytest.approx(-1.6)
+    C = NominalModel.from_params().C(np.array([0.3, -0.1, 0.05, 0.02, -0.01, 0.2]))
+    np.testing.assert_allclose(C, -C.T, atol=1e-12)
+
+
+def test_perturbed_model_is_off_by_error_with_mixed_signs_and_seeded():
+    base = NominalModel.from_params()
+    a = base.perturbed(0.2, np.random.default_rng(3))
+    b = base.perturbed(0.2, np.random.default_rng(3))
+    ratios = np.concatenate([a.Dl / base.Dl, a.Dq / base.Dq])
+    np.testing.assert_allclose(np.abs(ratios - 1.0), 0.2, atol=1e-12)
+    assert (ratios > 1).any() and (ratios < 1).any()
+    np.testing.assert_array_equal(a.M, b.M)
+    with pytest.raises(ValueError, match="model error"):
+        base.perturbed(1.5, np.random.default_rng(0))
