@@ -1,0 +1,257 @@
+"""PD0 decoder, stream and encoder against the real recordings in shared/data/dvl/."""
+from __future__ import annotations
+
+import math
+import re
+import struct
+from datetime import datetime
+
+import numpy as np
+import pytest
+
+from core.protocols import DecodeError
+from core.protocols.pd0 import (
+    BAD_VELOCITY, Pd0Stream, build_ensemble, checksum, decode_pd0, encode_pd0, iter_pd0,
+    to_dvl_sample,
+)
+
+_RECORD = re.compile(r"^\s*- ", re.M)
+_INT = re.compile(r"\b(\w+):\s*(-?\d+(?:\.\d+)?)(?=[,\s}])")
+_TYPE = re.compile(r"particle_type:\s*(\w+)")
+
+
+def read_ooi_yaml(path) -> list[dict]:
+    """Tiny reader for the OOI particle YAML files: one dict per particle holding its scalar
+    numeric fields and ``particle_type`` (lists and strings are skipped). Handles both the
+    block style and the multi-line flow style ``- {k: v, ...}`` those files mix."""
+    text = path.read_text()
+    body = text[text.index("data:"):]
+    out = []
+    for chunk in _RECORD.split(body)[1:]:
+        rec: dict = {k: (float(v) if "." in v else int(v)) for k, v in _INT.findall(chunk)}
+        m = _TYPE.search(chunk)
+        rec["particle_type"] = m.group(1) if m else ""
+        out.append(rec)
+    return out
+
+
+def ooi_ensembles(path) -> list[dict]:
+    """Group particles per ensemble: a velocity particle (with ensemble_number) opens one,
+    the bottom-track particle that follows is merged into it under 'bt'."""
+    ens: list[dict] = []
+    for rec in read_ooi_yaml(path):
+        if "ensemble_number" in rec and rec["particle_type"].startswith("adcp_velocity"):
+            ens.append({"vel": rec})
+        elif rec["particle_type"].startswith("adcp_bottom_track_") and "config" not in rec["particle_type"]:
+            ens[-1]["bt"] = rec
+    return ens
+
+
+# OOI names the four BT velocity slots in wire order; for ship/instrument data it calls slot 0
+# "forward" although RDI's ship order is stbd, fwd, up, err (PROTOCOLS.md §1.5) -- only the
+# order matters for comparing raw values.
+_SLOTS = {
+    "adcp_bottom_track_earth": ("eastward", "northward", "upward", "error"),
+    "adcp_bottom_track_inst": ("forward", "starboard", "vertical", "error"),
+}
+
+
+@pytest.mark.parametrize("name, yml, n_expected", [
+    ("adcp_auv_51.pd0", "adcp_auv_51.yml", 51),
+    ("NE051400.PD0", "NE051400.yml", 193),
+    ("ND072022.PD0", "ND072022_recov.yml", 1),
+])
+def test_every_ensemble_matches_ooi_decoded_values(shared, name, yml, n_expected):
+    data = (shared / "data/dvl" / name).read_bytes()
+    stream = Pd0Stream()
+    decoded = stream.feed(data)
+    assert (stream.errors, stream.skipped_bytes) == (0, 0)
+    expected = ooi_ensembles(shared / "data/dvl" / yml)
+    assert len(decoded) == len(expected) == n_expected
+    n_checked = 0
+    for ens, exp in zip(decoded, expected):
+        vel, bt = exp["vel"], exp["bt"]
+        vl = ens.variable
+        assert vl.ensemble_number == vel["ensemble_number"]
+        assert (vl.heading_cdeg, vl.pitch_cdeg, vl.roll_cdeg) == (vel["heading"], vel["pitch"], vel["roll"])
+        assert vl.temperature_cdegc == vel["temperature"]
+        slots = _SLOTS[bt["particle_type"]]
+        assert ens.bottom.velocity_mm_s == tuple(bt[f"bt_{s}_velocity"] for s in slots)
+        assert ens.bottom.range_cm == tuple(bt[f"bt_beam{i}_range"] for i in range(1, 5))
+        assert ens.bottom.correlation == tuple(bt[f"bt_beam{i}_correlation"] for i in range(1, 5))
+        n_checked += 1
+    assert n_checked == n_expected
+
+
+def test_worked_example_first_ensemble_of_adcp_auv_51(shared):
+    data = (shared / "data/dvl/adcp_auv_51.pd0").read_bytes()
+    ens = decode_pd0(data)
+    assert ens.n_bytes == 432 and ens.checksum == 0x94A8
+    assert ens.data_types == (0x0000, 0x0080, 0x0100, 0x0200, 0x0300, 0x0400, 0x0600, 0x2000)
+    f, v, b = ens.fixed, ens.variable, ens.bottom
+    assert (f.firmware_version, f.firmware_revision, f.system_config, f.ex) == (19, 13, 0x424B, 0x17)
+    assert f.coord_frame == "ship" and f.tilts_used and f.three_beam_allowed and f.bin_mapping
+    assert f.frequency_hz == 600e3 and f.convex and not f.up_facing
+    assert math.isclose(math.degrees(f.beam_angle), 30.0)
+    assert (f.n_beams, f.n_cells) == (4, 8)
+    assert v.ensemble_number == 14
+    assert v.time == datetime(2014, 12, 19, 17, 17, 55, 940000)
+    assert v.speed_of_sound_m_s == 1500
+    assert math.isclose(math.degrees(v.heading), 260.67)
+    assert math.isclose(math.degrees(v.pitch), -4.58)
+    assert math.isclose(math.degrees(v.roll), 3.40)
+    assert math.isclose(v.temperature, 5.18)
+    assert (b.pings_per_ensemble, b.corr_min, b.amp_min, b.percent_good_min, b.mode) == (4, 220, 30, 0, 5)
+    assert b.error_velocity_max_mm_s == 1000
+    assert b.range_cm == (1423, 1426, 1369, 1481)
+    np.testing.assert_allclose(b.range_m, [14.23, 14.26, 13.69, 14.81])
+    assert b.velocity_mm_s == (-58, -137, 12, -3)
+    assert b.eval_amplitude == (73, 69, 70, 67) and b.percent_good == (100,) * 4
+    assert ens.velocity.shape == (8, 4) and ens.velocity.dtype == np.int16
+    s = to_dvl_sample(ens, t=12.5)
+    assert s.valid and s.t == 12.5
+    assert (s.u, s.v, s.w) == pytest.approx((0.137, 0.058, 0.012), abs=1e-12)
+    assert s.altitude == pytest.approx(np.mean([14.23, 14.26, 13.69, 14.81]))
+
+
+def test_mounting_rotation_45deg_turns_forward_into_both_axes(shared):
+    ens = decode_pd0((shared / "data/dvl/adcp_auv_51.pd0").read_bytes())
+    s0 = to_dvl_sample(ens, 0.0)
+    s45 = to_dvl_sample(ens, 0.0, mounting_deg=45.0)
+    c = math.cos(math.radians(45))
+    assert s45.u == pytest.approx(c * (s0.u - s0.v))
+    assert s45.v == pytest.approx(c * (s0.u + s0.v))
+    assert s45.w == pytest.approx(s0.w)
+
+
+def test_ne051400_ensemble_32_earth_frame_values(shared):
+    ens = iter_pd0((shared / "data/dvl/NE051400.PD0").read_bytes())
+    e = next(x for x in ens if x.variable.ensemble_number == 32)
+    assert e.fixed.ex == 0x1F and e.fixed.coord_frame == "earth" and e.fixed.length == 58
+    assert e.bottom.range_cm == (6879, 7125, 6561, 7626)
+    assert e.bottom.velocity_mm_s == (59, 156, -38, 3)
+    s = to_dvl_sample(e, 0.0)
+    assert s.valid
+    # speed over ground is preserved by the rotation: |(E, N, U)| = |(u, v, w)|
+    assert math.hypot(s.u, s.v, s.w) == pytest.approx(math.hypot(0.059, 0.156, 0.038))
+    # with zero attitude the earth frame maps straight onto NED: u = -N, v = -E, w = +U
+    s0 = to_dvl_sample(e, 0.0, attitude=(0.0, 0.0, 0.0))
+    assert (s0.u, s0.v, s0.w) == pytest.approx((-0.156, -0.059, -0.038))
+    n_valid = sum(to_dvl_sample(x, 0.0).valid for x in ens)
+    assert n_valid == 163  # data/README.md: 163 of 193 with valid bottom track
+
+
+def test_lost_bottom_gives_invalid_sample_with_nan(shared):
+    ens = decode_pd0((shared / "data/dvl/ND072022.PD0").read_bytes())
+    assert ens.bottom.velocity_mm_s == (BAD_VELOCITY,) * 4 and ens.bottom.range_cm == (0, 0, 0, 0)
+    assert np.all(np.isnan(ens.bottom.velocity)) and np.all(np.isnan(ens.bottom.range_m))
+    s = to_dvl_sample(ens, 1.0)
+    assert not s.valid and math.isnan(s.u) and math.isnan(s.altitude)
+
+
+def test_nd161646_status_data_type_decodes(shared):
+    ens = iter_pd0((shared / "data/dvl/ND161646.PD0").read_bytes())
+    assert len(ens) == 38
+    assert all(0x0500 in e.data_types and e.status.shape == (40, 4) for e in ens)
+    assert not any(to_dvl_sample(e, 0.0).valid for e in ens)
+
+
+def test_vmdas02_os_beam_coordinates_all_690_decode(shared):
+    data = (shared / "data/dvl/vmdas02_os.ENR").read_bytes()
+    s = Pd0Stream()
+    ens = s.feed(data)
+    assert len(ens) == 690 and s.errors == 0 and s.skipped_bytes == 0
+    assert all(e.fixed.coord_frame == "beam" for e in ens)
+    assert all(0x3000 in e.data_types for e in ens)
+    assert ens[0].fixed.frequency_hz == 75e3 and ens[0].velocity.shape == (80, 4)
+    numbers = [e.variable.ensemble_number for e in ens]
+    assert numbers == list(range(numbers[0], numbers[0] + 690))
+    assert ens[0].bottom.range_cm == (34783, 33445, 33111, 34114)
+    # beam -> instrument: Z = (b1+b2+b3+b4) / (4 cos 30deg); first ensemble beams -49 52 37 -31 mm/s
+    d = to_dvl_sample(ens[0], 0.0)
+    assert d.valid and d.w == pytest.approx((-49 + 52 + 37 - 31) / 1000 / (4 * math.cos(math.radians(30))))
+
+
+def test_stream_one_byte_at_a_time_gives_the_same_51_ensembles(shared):
+    data = (shared / "data/dvl/adcp_auv_51.pd0").read_bytes()
+    s = Pd0Stream()
+    out = []
+    for i in range(len(data)):
+        out += s.feed(data[i:i + 1])
+    assert [e.ensemble_number for e in out] == [e.ensemble_number for e in iter_pd0(data)]
+    assert len(out) == 51 and s.errors == 0 and s.skipped_bytes == 0
+
+
+def test_stream_resyncs_over_garbage_and_counts_bad_checksums(shared):
+    data = (shared / "data/dvl/adcp_auv_51.pd0").read_bytes()
+    ens = iter_pd0(data)
+    n0, n1 = ens[0].n_bytes, ens[1].n_bytes
+    first, second, rest = data[:n0], data[n0:n0 + n1], data[n0 + n1:]
+    corrupt = bytearray(second)
+    corrupt[100] ^= 0xFF  # checksum now wrong
+    garbage = b"\x00\x00\x7f\x7f\x05" + bytes(range(7))  # includes a false sync
+    s = Pd0Stream()
+    out = s.feed(garbage + first + b"\x00\x00" + bytes(corrupt) + rest)
+    assert len(out) == 50
+    assert out[0].ensemble_number == 14 and out[1].ensemble_number == ens[2].ensemble_number
+    assert s.errors >= 2  # the false sync and the corrupted ensemble
+    assert "checksum" in s.last_error or "offset" in s.last_error
+    assert s.skipped_bytes >= len(garbage) + 2 + len(corrupt) - 1
+
+
+def test_decode_rejects_bad_checksum_naming_offset_and_values(shared):
+    data = bytearray((shared / "data/dvl/adcp_auv_51.pd0").read_bytes()[:432])
+    data[50] ^= 0x01
+    with pytest.raises(DecodeError, match=r"checksum at offset 430: expected 0x[0-9A-F]{4} .* got 0x94A8"):
+        decode_pd0(data)
+
+
+def test_decode_rejects_truncated_and_bad_sync(shared):
+    data = (shared / "data/dvl/adcp_auv_51.pd0").read_bytes()[:432]
+    with pytest.raises(DecodeError, match="truncated: header says 432 bytes, have 200"):
+        decode_pd0(data[:200])
+    with pytest.raises(DecodeError, match="expected 7F 7F, got 7F 00"):
+        decode_pd0(b"\x7f\x00" + data[2:])
+
+
+def test_offset_past_end_is_rejected():
+    body = bytearray(struct.pack("<2BHBB2H", 0x7F, 0x7F, 12, 0, 2, 10, 40)) + b"\x00\x00"
+    body += struct.pack("<H", checksum(body))
+    with pytest.raises(DecodeError, match="entry 1 at offset 8: data type offset 40 outside 10..10"):
+        decode_pd0(body)
+
+
+def test_encoder_round_trips_real_ensembles(shared):
+    for name in ("adcp_auv_51.pd0", "NE051400.PD0", "vmdas02_os.ENR"):
+        src = iter_pd0((shared / "data/dvl" / name).read_bytes()[:60000])
+        for e in src[:20]:
+            back = decode_pd0(encode_pd0(e))
+            assert back.bottom.range_cm == e.bottom.range_cm
+            assert back.bottom.velocity_mm_s == e.bottom.velocity_mm_s
+            assert back.variable.ensemble_number == e.variable.ensemble_number
+            assert (back.variable.heading_cdeg, back.variable.pitch_cdeg, back.variable.roll_cdeg) == \
+                (e.variable.heading_cdeg, e.variable.pitch_cdeg, e.variable.roll_cdeg)
+            assert back.fixed.ex == e.fixed.ex and back.fixed.system_config == e.fixed.system_config
+            np.testing.assert_array_equal(back.velocity, e.velocity)
+            np.testing.assert_array_equal(back.echo, e.echo)
+
+
+def test_build_ensemble_round_trips_body_velocity_and_high_range_bytes():
+    t = datetime(2026, 12, 14, 2, 40, 1, 250000)
+    ens = build_ensemble(ensemble_number=70_001, time=t, u=0.31, v=-0.12, w=0.05,
+                         ranges_m=(700.0, 2.5, float("nan"), 3.0), heading=math.radians(123.45),
+                         pitch=math.radians(-2.0), roll=math.radians(1.5), temperature=11.25,
+                         depth=4.2, mounting_deg=45.0)
+    wire = encode_pd0(ens)
+    assert wire[:2] == b"\x7f\x7f" and struct.unpack_from("<H", wire, len(wire) - 2)[0] == checksum(wire[:-2])
+    back = decode_pd0(wire)
+    assert back.variable.ensemble_number == 70_001
+    assert back.variable.time == t
+    assert back.bottom.range_cm == (70000, 250, 0, 300)  # 70000 cm needs the high byte at 77
+    assert math.degrees(back.variable.heading) == pytest.approx(123.45)
+    assert back.variable.depth == pytest.approx(4.2) and back.variable.temperature == pytest.approx(11.25)
+    s = to_dvl_sample(back, 3.0, mounting_deg=45.0)
+    assert s.valid and (s.u, s.v, s.w) == pytest.approx((0.31, -0.12, 0.05), abs=1.5e-3)
+    lost = decode_pd0(encode_pd0(build_ensemble(ensemble_number=1, time=t, u=0, v=0, w=0, ranges_m=2.0,
+                                                valid=False)))
+    assert lost.bottom.velocity_mm_s == (BAD_VELOCITY,) * 4 and not to_dvl_sample(lost, 0.0).valid
