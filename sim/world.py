@@ -69,6 +69,27 @@ class Wall:
 
 
 @dataclass(frozen=True, slots=True)
+class Post:
+    """A vertical cylinder (pile, post, pipe) standing from the floor through the surface.
+
+    Seen by the sonar as a bright arc that shadows the wall behind it (``sim.sonar``).
+
+    Attributes
+    ----------
+    point : tuple[float, float]
+        Axis position (NED x, y), m.
+    radius : float
+        Radius, m.
+    reflectivity : float
+        Backscatter strength relative to a concrete tank wall (1.0).
+    """
+
+    point: tuple[float, float] = (0.0, 0.0)
+    radius: float = 0.1
+    reflectivity: float = 1.0
+
+
+@dataclass(frozen=True, slots=True)
 class Current:
     """A constant, uniform current, NED. speed m/s, direction it flows *towards*, degrees."""
 
@@ -86,12 +107,14 @@ class World:
 
     floor_depth : depth of the tank floor, m (z of the floor plane)
     waves : a wave field from :mod:`sim.waves` or None for calm water
+    posts : vertical cylinders in the water (obstacles that shadow the walls for the sonar)
     """
 
     walls: tuple[Wall, ...] = (Wall(),)
     floor_depth: float = 4.0
     current: Current = field(default_factory=Current)
     waves: Any = None
+    posts: tuple[Post, ...] = ()
 
     @staticmethod
     def tank(length: float, width: float, depth: float, *, waves: Any = None,
