@@ -1,0 +1,115 @@
+"""Device drivers for the hardware link: serial, TCP and MAVLink transports.
+
+Each driver owns one device: a transport (pseudo-terminal or serial port, TCP socket, UDP
+MAVLink connection), a reader thread that stamps bytes on arrival with ``time.monotonic()``,
+the device's codec stream from :mod:`core.protocols`, and a :class:`HealthTracker`.
+Drivers never block the caller: ``drain()`` returns the samples decoded since the last call,
+``health(now)`` a :class:`core.messages.LinkHealth`.
+
+This module holds only what every driver shares: the health bookkeeping.
+"""
+from __future__ import annotations
+
+import math
+import threading
+from collections import deque
+
+from core.messages import LinkHealth
+
+
+class LinkError(RuntimeError):
+    """A device did not do what was asked (no acknowledgement, refused, port gone)."""
+
+
+class HealthTracker:
+    """Rate, age, decode errors and connection state of one device, thread safe.
+
+    Parameters
+    ----------
+    name : str
+        Device name as reported in :class:`LinkHealth` ("dvl", "gyro", ...).
+    stale_s : float
+        A device whose last good sample is older than this, s, is stale.
+    window_s : float
+        Rate is measured over the last ``window_s`` seconds of arrivals.
+    """
+
+    def __init__(self, name: str, stale_s: float, window_s: float = 3.0) -> None:
+        if not stale_s > 0:
+            raise ValueError(f"{name}: stale_s must be > 0, got {stale_s!r}")
+        self.name = name
+        self.stale_s = float(stale_s)
+        self.window_s = float(window_s)
+        self._lock = threading.Lock()
+        self._arrivals: deque[float] = deque()
+        self._first: float | None = None
+        self._last: float | None = None
+        self.decode_errors = 0
+        self.connected = False
+        self.detail = ""
+        self.count = 0
+
+    def mark(self, t: float) -> None:
+        """Record one good sample that arrived at ``t`` (monotonic s)."""
+        with self._lock:
+            self._arrivals.append(t)
+            if self._first is None:
+                self._first = t
+            self._last = t
+            self.count += 1
+            self._trim(t)
+
+    def add_errors(self, n: int, detail: str = "") -> None:
+        """Add ``n`` decode errors (bad checksum, garbage, error replies)."""
+        if n <= 0:
+            return
+        with self._lock:
+            self.decode_errors += int(n)
+            if detail:
+                self.detail = detail
+
+    def set_connected(self, connected: bool, detail: str = "") -> None:
+        with self._lock:
+            self.connected = bool(connected)
+            if detail:
+                self.detail = detail
+
+    def _trim(self, now: float) -> None:
+        lo = now - self.window_s
+        while self._arrivals and self._arrivals[0] < lo:
+            self._arrivals.popleft()
+
+    def rate(self, now: float) -> float:
+        """Samples per second over the last window (or since the first sample), Hz."""
+        with self._lock:
+            self._trim(now)
+            if self._first is None:
+                return 0.0
+            span = min(self.window_s, now - self._first)
+            if span <= 0:
+                return 0.0
+            # count intervals, not samples, when the window has not filled yet
+            n = len(self._arrivals) - (1 if span < self.window_s else 0)
+            if span < self.window_s and len(self._arrivals) >= 2:
+                span = self._arrivals[-1] - self._arrivals[0]
+            return max(n, 0) / span if span > 0 else 0.0
+
+    def age(self, now: float) -> float:
+        """Time since the last good sample, s (inf if none yet)."""
+        with self._lock:
+            return math.inf if self._last is None else max(0.0, now - self._last)
+
+    def snapshot(self, now: float) -> LinkHealth:
+        """The device's :class:`LinkHealth` at ``now`` (monotonic s)."""
+        age = self.age(now)
+        rate = self.rate(now)
+        with self._lock:
+            return LinkHealth(
+                name=self.name,
+                rate_hz=rate,
+                age_s=age,
+                decode_errors=self.decode_errors,
+                stale=age > self.stale_s,
+                connected=self.connected,
+                detail=self.detail,
+            )

@@ -1,0 +1,225 @@
+"""MAVLink 2 round trips between the controller driver and the virtual ArduSub vehicle.
+
+Real pymavlink on both ends over UDP loopback (PROTOCOLS.md §5).
+"""
+from __future__ import annotations
+
+import os
+import socket
+import time
+
+import numpy as np
+import pytest
+
+from core.drivers import LinkError
+from core.drivers.mavlink import ManualScaling, MavlinkAutopilot, load_signing_key, mavutil
+from sim.virtual import MavlinkVehicle
+
+
+def free_udp_port() -> int:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
+
+
+def wait_for(pred, timeout=3.0, step=0.01):
+    t_end = time.monotonic() + timeout
+    while time.monotonic() < t_end:
+        if pred():
+            return True
+        time.sleep(step)
+    return bool(pred())
+
+
+@pytest.fixture
+def pair(request):
+    key = getattr(request, "param", None)
+    port = free_udp_port()
+    ap = MavlinkAutopilot(f"udpin:127.0.0.1:{port}", signing_key=key, ack_timeout_s=1.0)
+    veh = MavlinkVehicle(f"udpout:127.0.0.1:{port}", signing_key=key)
+    assert wait_for(lambda: ap.vehicle_seen), "no vehicle heartbeat within 3 s"
+    yield ap, veh
+    ap.close()
+    veh.close()
+
+
+def test_manual_scaling_maps_full_scale_to_1000_and_heave_down_below_500():
+    s = ManualScaling(X_full=40, Y_full=20, Z_full=40, N_full=8)
+    assert s.to_manual(np.array([20.0, -10.0, 10.0, 4.0])) == (500, -500, 375, 500)
+    assert s.to_manual(np.zeros(4)) == (0, 0, 500, 0)
+    # saturates at the stick limits; z = 0 is full descent (body Z positive down)
+    assert s.to_manual(np.array([400.0, -400.0, 400.0, -80.0])) == (1000, -1000, 0, -1000)
+    assert s.to_manual(np.array([0.0, 0.0, -40.0, 0.0]))[2] == 1000
+    np.testing.assert_allclose(s.to_tau(*s.to_manual(np.array([12.0, 3.0, -6.0, 1.2]))),
+                               [12.0, 3.0, -6.0, 1.2], atol=0.05)
+
+
+def test_manual_scaling_rejects_bad_full_scale_and_bad_tau():
+    with pytest.raises(ValueError, match="Z_full"):
+        ManualScaling(Z_full=0.0)
+    with pytest.raises(ValueError, match="4 finite numbers"):
+        ManualScaling().to_manual(np.array([1.0, np.nan, 0.0, 0.0]))
+
+
+def test_arm_with_ack_then_heartbeat_reports_armed(pair):
+    ap, veh = pair
+    assert not ap.armed
+    ap.arm()
+    assert veh.armed
+    assert wait_for(lambda: any(getattr(s, "armed", False) for s in ap.drain()), 2.0)
+    assert ap.armed
+    ap.disarm()
+    assert not veh.armed
+    assert wait_for(lambda: not ap.armed, 2.0)
+
+
+def test_manual_control_values_mapped_and_streamed_at_10hz(pair):
+    ap, veh = pair
+    ap.arm()
+    ap.send_tau(np.array([20.0, -10.0, 10.0, 4.0]))
+    assert wait_for(lambda: veh.manual == (500, -500, 375, 500), 1.0)
+    np.testing.assert_allclose(veh.tau(), [20.0, -10.0, 10.0, 4.0])
+    n0, t0 = veh.manual_count, time.monotonic()
+    time.sleep(2.0)  # repeated at 10 Hz (neutral once the command is older than 1 s)
+    rate = (veh.manual_count - n0) / (time.monotonic() - t0)
+    assert 9.5 <= rate <= 11.5, rate
+
+
+def test_disarmed_sends_neutral_whatever_tau(pair):
+    ap, veh = pair
+    ap.send_tau(np.array([40.0, 20.0, 40.0, 8.0]))
+    assert wait_for(lambda: veh.manual_count >= 3, 1.0)
+    assert veh.manual == (0, 0, 500, 0)
+    assert ap.last_manual == (0, 0, 500, 0)
+    np.testing.assert_array_equal(veh.tau(), np.zeros(4))
+
+
+def test_arm_timeout_gives_clear_error_when_no_vehicle():
+    ap = MavlinkAutopilot(f"udpin:127.0.0.1:{free_udp_port()}", ack_timeout_s=0.3)
+    try:
+        with pytest.raises(LinkError, match=r"no COMMAND_ACK for arm .*sysid 1 within 0.3 s"):
+            ap.arm()
+        assert not ap.armed
+        h = ap.health()["thrusters"]
+        assert not h.connected and h.stale and h.age_s == float("inf")
+    finally:
+        ap.close()
+
+
+def test_manual_control_from_wrong_sysid_is_dropped():
+    port = free_udp_port()
+    gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=200, source_component=190)
+    veh = MavlinkVehicle(f"udpout:127.0.0.1:{port}")
+    try:
+        assert gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=3) is not None
+        gcs.mav.command_long_send(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)
+        ack = gcs.recv_match(type="COMMAND_ACK", blocking=True, timeout=2)
+        assert ack is not None and ack.result == 0 and veh.armed  # arming is not filtered
+        for _ in range(5):
+            gcs.mav.manual_control_send(1, 800, 0, 500, 0, 0)
+            time.sleep(0.02)
+        assert wait_for(lambda: veh.manual_rejected >= 5, 1.0)
+        np.testing.assert_array_equal(veh.tau(), np.zeros(4))  # armed but never moves
+    finally:
+        gcs.close()
+        veh.close()
+
+
+KEY = bytes(range(1, 33))
+
+
+@pytest.mark.parametrize("pair", [KEY], indirect=True)
+def test_signed_link_arms_and_commands(pair):
+    ap, veh = pair
+    ap.arm()
+    ap.send_tau(np.array([10.0, 0.0, 0.0, 0.0]))
+    assert wait_for(lambda: veh.manual[0] == 250, 1.0)
+    assert veh.conn.mav.signing.goodsig_count > 0 and ap._conn.mav.signing.goodsig_count > 0
+
+
+def test_unsigned_controller_rejected_by_signed_vehicle():
+    port = free_udp_port()
+    ap = MavlinkAutopilot(f"udpin:127.0.0.1:{port}", ack_timeout_s=0.5)  # no key
+    veh = MavlinkVehicle(f"udpout:127.0.0.1:{port}", signing_key=KEY)
+    try:
+        assert wait_for(lambda: ap.vehicle_seen), "unsigned end still reads signed frames"
+        with pytest.raises(LinkError, match="no COMMAND_ACK for arm"):
+            ap.arm()
+        assert not veh.armed and veh.manual_count == 0
+    finally:
+        ap.close()
+        veh.close()
+
+
+def test_signed_controller_ignores_unsigned_vehicle():
+    port = free_udp_port()
+    ap = MavlinkAutopilot(f"udpin:127.0.0.1:{port}", signing_key=KEY)
+    veh = MavlinkVehicle(f"udpout:127.0.0.1:{port}")
+    try:
+        time.sleep(1.2)
+        assert not ap.vehicle_seen
+        assert ap.health()["thrusters"].decode_errors >= 1
+    finally:
+        ap.close()
+        veh.close()
+
+
+def test_signing_key_file_must_be_32_bytes(tmp_path):
+    p = tmp_path / "key.bin"
+    p.write_bytes(b"x" * 31)
+    with pytest.raises(ValueError, match=r"key.bin: expected 32 bytes, found 31"):
+        load_signing_key(p)
+    p.write_bytes(KEY)
+    assert load_signing_key(p) == KEY
+
+
+def test_pilot_input_timeout_disarms_after_3s():
+    """GCS keeps its heartbeat but stops MANUAL_CONTROL: neutral then disarm at 3 s."""
+    port = free_udp_port()
+    gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255, source_component=190)
+    veh = MavlinkVehicle(f"udpout:127.0.0.1:{port}")
+    try:
+        assert gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=3) is not None
+        gcs.mav.heartbeat_send(6, 8, 0, 0, 0)
+        gcs.mav.command_long_send(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)
+        assert gcs.recv_match(type="COMMAND_ACK", blocking=True, timeout=2) is not None
+        gcs.mav.manual_control_send(1, 600, 0, 500, 0, 0)
+        assert wait_for(lambda: veh.manual[0] == 600, 1.0)
+        t_last = time.monotonic()
+        armed_seen_until = t_last
+        while time.monotonic() - t_last < 4.5:
+            gcs.mav.heartbeat_send(6, 8, 0, 0, 0)
+            hb = gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=0.5)
+            if hb is not None and hb.base_mode & 0x80:
+                armed_seen_until = time.monotonic()
+            if not veh.armed:
+                break
+        t_disarm = next(t for t, e in veh.events if "pilot input" in e)
+        assert 2.9 <= t_disarm - t_last <= 3.3, t_disarm - t_last
+        assert veh.failsafe == "pilot input" and veh.manual == (0, 0, 500, 0)
+        np.testing.assert_array_equal(veh.tau(), np.zeros(4))
+        hb = gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=1.5)
+        assert hb is not None and not hb.base_mode & 0x80
+        assert armed_seen_until - t_last < 3.3
+    finally:
+        gcs.close()
+        veh.close()
+
+
+def test_gcs_heartbeat_loss_disarms_after_5s(pair):
+    ap, veh = pair
+    ap.arm()
+    ap.send_tau(np.array([5.0, 0, 0, 0]))
+    assert wait_for(lambda: veh.gcs_seen, 1.5)
+    # stop only the heartbeat: keep MANUAL_CONTROL flowing
+    ap.heartbeat_period = 1e9
+    t_last = ap._last_hb_sent
+    t_end = time.monotonic() + 6.5
+    while veh.armed and time.monotonic() < t_end:
+        ap.send_tau(np.array([5.0, 0, 0, 0]))
+        time.sleep(0.1)
+    t_disarm = next(t for t, e in veh.events if "GCS heartbeat" in e)
+    assert 4.9 <= t_disarm - t_last <= 5.3, t_disarm - t_last
+    assert wait_for(lambda: not ap.armed, 1.5)
