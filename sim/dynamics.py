@@ -1,0 +1,596 @@
+"""Fossen 6-DOF rigid-body dynamics of the reference vehicle (paper eqs. 1-5, VEHICLE.md §3).
+
+    eta_dot = J(eta) nu                                                   (eq. 1, J1 eq. 2, J2 eq. 3)
+    M nu_dot + C_RB(nu) nu + C_A(nu_r) nu_r + D(nu_r) nu_r + g(eta) = tau + tau_wave   (eq. 5)
+
+with M = M_RB + M_A, nu_r = nu - [R^T u_f; 0] (u_f: current plus wave orbital velocity, NED)
+and tau_wave = [(rho V I3 + M_A,11) R^T a_w; rho V r_b x R^T a_w] (Froude-Krylov plus added
+mass, VEHICLE.md §5). Body origin CO = centre of buoyancy; CG at r_g below it.
+
+Two implementations of the same model live here:
+
+* readable numpy helpers named after the book's blocks - :func:`mass_matrix`,
+  :func:`coriolis_matrix` (Fossen's ``m2c``), :func:`damping`, :func:`restoring_forces`
+  (``gvect``), :func:`J1`, :func:`J2`, :func:`rhs_numpy` - used by tests and the baseline
+  benchmark;
+* the fast path: :func:`rhs_nb` and :func:`rk4_step_nb`, numba-compiled on plain float arrays
+  (a packed parameter vector, see :class:`VehicleModel`), tested against the helpers.
+
+State vector x, shape (N_STATE,) = (19,):
+    x[0:6]   eta = [x, y, z, phi, theta, psi]        NED m, rad (ZYX Euler)
+    x[6:12]  nu  = [u, v, w, p, q, r]                body m/s, rad/s
+    x[12:16] thrust actually produced in X, Y, Z, N (first-order lag states), N, N m
+    x[16:19] mean (low-pass filtered) position, NED m: where wave kinematics are evaluated
+
+Integration: classic RK4, fixed step, zero-order hold of the command over each step. The
+default step is 10 ms (:data:`DEFAULT_DT`): a 100 Hz gyro is then sampled once per step with
+no sub-stepping, every project rate (controller 10 Hz, sonar 2 Hz, DVL 5-10 Hz) is an integer
+number of ticks, and the RK4 error on the 40 s reference run is ~1e-8 m, far below any sensor
+noise; the numba step costs a few microseconds, so 10 ms still runs > 1000x real time.
+"""
+from __future__ import annotations
+
+import math
+from typing import Callable
+
+import numpy as np
+from numba import njit
+
+from sim.params import make_params
+from sim.waves import WaveComponents, wave_kinematics_nb
+
+#: Default physics step, s (integer milliseconds; see the module docstring).
+DEFAULT_DT = 0.01
+#: Time constant of the mean-position low-pass filter for wave kinematics, s. Long against
+#: the wave periods (1-2 s: the orbit is attenuated ~20x and lagged 90 deg, so the spurious
+#: second-order drift of VEHICLE.md §5 vanishes) yet short enough to follow a vehicle's depth.
+MEAN_POSITION_TAU_S = 5.0
+
+N_STATE = 19
+ETA, NU, THR, PMEAN = 0, 6, 12, 16
+#: indices into nu / tau of the actuated DOFs X, Y, Z, N
+ACTUATED = (0, 1, 2, 5)
+
+# packed parameter vector layout (module-level ints are compile-time constants in numba)
+P_MINV = 0
+P_MRB = 36
+P_MA = 72
+P_DL = 108
+P_DQ = 114
+P_RG = 120
+P_RB = 123
+P_W = 126
+P_B = 127
+P_RHOV = 128
+P_TTHR = 129
+P_LAG = 130
+P_VC = 131
+P_TMEAN = 134
+P_DEPTH = 135
+N_P = 136
+
+
+# --------------------------------------------------------------------------- readable blocks
+def S(a: np.ndarray) -> np.ndarray:
+    """Skew-symmetric cross-product matrix, S(a) b = a x b; a shape (3,), returns (3, 3)."""
+    return np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
+
+
+def J1(eta2: np.ndarray) -> np.ndarray:
+    """Rotation body -> NED, ZYX Euler (paper eq. 2). eta2 = (phi, theta, psi) rad; (3, 3)."""
+    phi, th, psi = eta2
+    cf, sf, ct, st, cp, sp = math.cos(phi), math.sin(phi), math.cos(th), math.sin(th), math.cos(psi), math.sin(psi)
+    return np.array([
+        [cp * ct, cp * st * sf - sp * cf, cp * cf * st + sp * sf],
+        [sp * ct, sf * st * sp + cp * cf, st * sp * cf - cp * sf],
+        [-st, ct * sf, ct * cf],
+    ])
+
+
+def J2(eta2: np.ndarray) -> np.ndarray:
+    """Euler-angle rates from body rates (paper eq. 3); singular at theta = +-90 deg; (3, 3)."""
+    phi, th, _ = eta2
+    cf, sf, ct, tt = math.cos(phi), math.sin(phi), math.cos(th), math.tan(th)
+    return np.array([[1.0, sf * tt, cf * tt], [0.0, cf, -sf], [0.0, sf / ct, cf / ct]])
+
+
+def rigid_body_mass(params: dict) -> np.ndarray:
+    """M_RB = H(r_g)^T diag(m, m, m, Ix, Iy, Iz) H(r_g) at CO (VEHICLE.md §3), shape (6, 6).
+
+    Equivalently [[m I3, -m S(r_g)], [m S(r_g), I_g - m S(r_g)^2]], inertia I_g about the CG.
+    """
+    m = params["m"]
+    rg = np.asarray(params["r_bg"], dtype=float)
+    Sg = S(rg)
+    M = np.zeros((6, 6))
+    M[:3, :3] = m * np.eye(3)
+    M[:3, 3:] = -m * Sg
+    M[3:, :3] = m * Sg
+    M[3:, 3:] = np.diag([params["Ix"], params["Iy"], params["Iz"]]) - m * Sg @ Sg
+    return M
+
+
+def added_mass(params: dict) -> np.ndarray:
+    """M_A = diag(Xud, Yvd, Zwd, Kpd, Mqd, Nrd) (positive magnitudes), shape (6, 6)."""
+    return np.diag([params[k] for k in ("Xud", "Yvd", "Zwd", "Kpd", "Mqd", "Nrd")]).astype(float)
+
+
+def mass_matrix(params: dict) -> np.ndarray:
+    """M = M_RB + M_A of paper eq. 5, shape (6, 6), kg and kg m^2."""
+    return rigid_body_mass(params) + added_mass(params)
+
+
+def coriolis_matrix(M: np.ndarray, nu: np.ndarray) -> np.ndarray:
+    """Coriolis-centripetal matrix from a mass matrix, skew-symmetric (Fossen 2021 Thm 3.2, ``m2c``).
+
+    C = [[0, -S(M11 nu1 + M12 nu2)], [-S(M11 nu1 + M12 nu2), -S(M21 nu1 + M22 nu2)]] with M
+    symmetrised first. Applied to M_RB with nu and to M_A with nu_r (term C(nu) nu, eq. 5).
+
+    Parameters
+    ----------
+    M : ndarray, shape (6, 6)
+    nu : ndarray, shape (6,)
+        Body velocity, m/s and rad/s.
+
+    Returns
+    -------
+    ndarray, shape (6, 6)
+    """
+    Ms = 0.5 * (M + M.T)
+    n1, n2 = nu[:3], nu[3:]
+    a1 = Ms[:3, :3] @ n1 + Ms[:3, 3:] @ n2
+    a2 = Ms[3:, :3] @ n1 + Ms[3:, 3:] @ n2
+    C = np.zeros((6, 6))
+    C[:3, 3:] = -S(a1)
+    C[3:, :3] = -S(a1)
+    C[3:, 3:] = -S(a2)
+    return C
+
+
+def damping(params: dict, nu_r: np.ndarray) -> np.ndarray:
+    """D(nu_r) = diag(D_lin + D_quad |nu_r|) of eq. 5, shape (6, 6); force i = D_ii nu_r,i."""
+    dl = np.array([params[k] for k in ("Xu", "Yv", "Zw", "Kp", "Mq", "Nr")], dtype=float)
+    dq = np.array([params[k] for k in ("Xuu", "Yvv", "Zww", "Kpp", "Mqq", "Nrr")], dtype=float)
+    return np.diag(dl + dq * np.abs(nu_r))
+
+
+def weight_buoyancy(params: dict) -> tuple[float, float]:
+    """W = m g and B = W + buoy_excess_N, N."""
+    W = params["m"] * params["g"]
+    return W, W + params["buoy_excess_N"]
+
+
+def restoring_forces(params: dict, eta: np.ndarray) -> np.ndarray:
+    """Hydrostatic restoring vector g(eta), Fossen eq. 4.6 (``gvect``), shape (6,), N and N m.
+
+    Parameters
+    ----------
+    params : dict
+        Vehicle parameters (``m``, ``g``, ``buoy_excess_N``, ``r_bg``, ``r_bb``).
+    eta : ndarray, shape (6,)
+        Pose; only phi, theta are used.
+    """
+    W, B = weight_buoyancy(params)
+    xg, yg, zg = params["r_bg"]
+    xb, yb, zb = params["r_bb"]
+    phi, th = eta[3], eta[4]
+    sf, cf, st, ct = math.sin(phi), math.cos(phi), math.sin(th), math.cos(th)
+    return np.array([
+        (W - B) * st,
+        -(W - B) * ct * sf,
+        -(W - B) * ct * cf,
+        -(yg * W - yb * B) * ct * cf + (zg * W - zb * B) * ct * sf,
+        (zg * W - zb * B) * st + (xg * W - xb * B) * ct * cf,
+        -(xg * W - xb * B) * ct * sf - (yg * W - yb * B) * st,
+    ])
+
+
+def rhs_numpy(params: dict, eta: np.ndarray, nu: np.ndarray, tau: np.ndarray,
+              u_f: np.ndarray | None = None, a_w: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Readable right-hand side of eqs. 1 and 5 (no thruster lag): (eta_dot, nu_dot).
+
+    Parameters
+    ----------
+    eta, nu, tau : ndarray, shape (6,)
+    u_f : ndarray, shape (3,), optional
+        Fluid velocity at the vehicle (current + waves), NED, m/s.
+    a_w : ndarray, shape (3,), optional
+        Wave acceleration, NED, m/s^2.
+    """
+    R = J1(eta[3:])
+    u_f = np.zeros(3) if u_f is None else np.asarray(u_f, float)
+    a_w = np.zeros(3) if a_w is None else np.asarray(a_w, float)
+    nu_r = nu.copy()
+    nu_r[:3] -= R.T @ u_f
+    MRB, MA = rigid_body_mass(params), added_mass(params)
+    W, B = weight_buoyancy(params)
+    rhoV = B / params["g"]
+    ab = R.T @ a_w
+    tau_wave = np.concatenate([(rhoV * np.eye(3) + MA[:3, :3]) @ ab,
+                               rhoV * np.cross(np.asarray(params["r_bb"], float), ab)])
+    f = (tau + tau_wave - coriolis_matrix(MRB, nu) @ nu - coriolis_matrix(MA, nu_r) @ nu_r
+         - damping(params, nu_r) @ nu_r - restoring_forces(params, eta))
+    nu_dot = np.linalg.solve(MRB + MA, f)
+    eta_dot = np.concatenate([R @ nu[:3], J2(eta[3:]) @ nu[3:]])
+    return eta_dot, nu_dot
+
+
+# --------------------------------------------------------------------------- fast path
+def pack_params(params: dict, *, current_ned=(0.0, 0.0, 0.0), thruster_lag: bool = True,
+                mean_tau_s: float = MEAN_POSITION_TAU_S, depth_m: float = 4.0) -> np.ndarray:
+    """Packed float parameter vector for :func:`rhs_nb`, shape (N_P,).
+
+    Parameters
+    ----------
+    params : dict
+        Vehicle parameters (validated through :func:`sim.params.make_params`).
+    current_ned : array-like, shape (3,)
+        Uniform current velocity, NED, m/s.
+    thruster_lag : bool
+        Integrate the first-order thruster lag (ignored when T_thr = 0).
+    mean_tau_s : float
+        Mean-position filter time constant, s.
+    depth_m : float
+        Water depth used by the wave kinematics, m.
+    """
+    p = make_params(params)
+    P = np.zeros(N_P)
+    MRB, MA = rigid_body_mass(p), added_mass(p)
+    MRB = 0.5 * (MRB + MRB.T)
+    MA = 0.5 * (MA + MA.T)
+    P[P_MINV:P_MINV + 36] = np.linalg.inv(MRB + MA).ravel()
+    P[P_MRB:P_MRB + 36] = MRB.ravel()
+    P[P_MA:P_MA + 36] = MA.ravel()
+    P[P_DL:P_DL + 6] = [p[k] for k in ("Xu", "Yv", "Zw", "Kp", "Mq", "Nr")]
+    P[P_DQ:P_DQ + 6] = [p[k] for k in ("Xuu", "Yvv", "Zww", "Kpp", "Mqq", "Nrr")]
+    P[P_RG:P_RG + 3] = p["r_bg"]
+    P[P_RB:P_RB + 3] = p["r_bb"]
+    W, B = weight_buoyancy(p)
+    P[P_W], P[P_B], P[P_RHOV] = W, B, B / p["g"]
+    P[P_TTHR] = p["T_thr"]
+    P[P_LAG] = 1.0 if (thruster_lag and p["T_thr"] > 0.0) else 0.0
+    P[P_VC:P_VC + 3] = np.asarray(current_ned, dtype=float)
+    if not mean_tau_s > 0:
+        raise ValueError(f"mean_tau_s must be > 0, got {mean_tau_s!r}")
+    P[P_TMEAN] = mean_tau_s
+    P[P_DEPTH] = depth_m
+    return P
+
+
+@njit(cache=True)
+def rhs_nb(t, x, tau6, P, Wv, dx):
+    """State derivative of eqs. 1 and 5 with lag, current and waves (numba), written to ``dx``.
+
+    Parameters
+    ----------
+    t : float
+        Time, s (wave kinematics are evaluated analytically at this time).
+    x : ndarray, shape (19,)
+        State (see module docstring).
+    tau6 : ndarray, shape (6,)
+        Command X, Y, Z, K, M, N (N, N m), already saturated; X, Y, Z, N pass through the lag
+        when it is on, K and M are applied directly.
+    P : ndarray, shape (N_P,)
+        Packed parameters (:func:`pack_params`).
+    Wv : ndarray, shape (n, 6)
+        Wave component table (n = 0 for calm water).
+    dx : ndarray, shape (19,)
+        Output.
+    """
+    phi = x[3]
+    th = x[4]
+    psi = x[5]
+    cf = math.cos(phi)
+    sf = math.sin(phi)
+    ct = math.cos(th)
+    st = math.sin(th)
+    cp = math.cos(psi)
+    sp = math.sin(psi)
+    R = np.empty((3, 3))
+    R[0, 0] = cp * ct
+    R[0, 1] = cp * st * sf - sp * cf
+    R[0, 2] = cp * cf * st + sp * sf
+    R[1, 0] = sp * ct
+    R[1, 1] = sf * st * sp + cp * cf
+    R[1, 2] = st * sp * cf - cp * sf
+    R[2, 0] = -st
+    R[2, 1] = ct * sf
+    R[2, 2] = ct * cf
+
+    # fluid velocity (current + waves) and wave acceleration, NED, at the mean position
+    uf = np.empty(3)
+    aw = np.zeros(3)
+    for i in range(3):
+        uf[i] = P[P_VC + i]
+    if Wv.shape[0] > 0:
+        uw = np.empty(3)
+        wave_kinematics_nb(t, x[PMEAN], x[PMEAN + 1], x[PMEAN + 2], Wv, P[P_DEPTH], uw, aw)
+        for i in range(3):
+            uf[i] += uw[i]
+
+    nu = np.empty(6)
+    nur = np.empty(6)
+    for i in range(6):
+        nu[i] = x[NU + i]
+        nur[i] = nu[i]
+    ab = np.empty(3)
+    for i in range(3):
+        s1 = 0.0
+        s2 = 0.0
+        for j in range(3):
+            s1 += R[j, i] * uf[j]
+            s2 += R[j, i] * aw[j]
+        nur[i] -= s1
+        ab[i] = s2
+
+    f = np.empty(6)
+    # generalised force: command (through the lag) ...
+    for i in range(6):
+        f[i] = tau6[i]
+    if P[P_LAG] > 0.5:
+        T = P[P_TTHR]
+        for j in range(4):
+            ia = 0
+            if j == 0:
+                ia = 0
+            elif j == 1:
+                ia = 1
+            elif j == 2:
+                ia = 2
+            else:
+                ia = 5
+            f[ia] = x[THR + j]
+            dx[THR + j] = (tau6[ia] - x[THR + j]) / T
+    else:
+        for j in range(4):
+            dx[THR + j] = 0.0
+
+    # ... plus waves: Froude-Krylov + added mass
+    rhoV = P[P_RHOV]
+    for i in range(3):
+        s = rhoV * ab[i]
+        for j in range(3):
+            s += P[P_MA + 6 * i + j] * ab[j]
+        f[i] += s
+    rb0 = P[P_RB]
+    rb1 = P[P_RB + 1]
+    rb2 = P[P_RB + 2]
+    f[3] += rhoV * (rb1 * ab[2] - rb2 * ab[1])
+    f[4] += rhoV * (rb2 * ab[0] - rb0 * ab[2])
+    f[5] += rhoV * (rb0 * ab[1] - rb1 * ab[0])
+
+    # minus C_RB(nu) nu and C_A(nu_r) nu_r (m2c rule: C v = [v2 x a1; v1 x a1 + v2 x a2])
+    for pass_ in range(2):
+        base = P_MRB if pass_ == 0 else P_MA
+        v = nu if pass_ == 0 else nur
+        a1 = np.zeros(3)
+        a2 = np.zeros(3)
+        for i in range(3):
+            for j in range(6):
+                a1[i] += P[base + 6 * i + j] * v[j]
+                a2[i] += P[base + 6 * (i + 3) + j] * v[j]
+        f[0] -= v[4] * a1[2] - v[5] * a1[1]
+        f[1] -= v[5] * a1[0] - v[3] * a1[2]
+        f[2] -= v[3] * a1[1] - v[4] * a1[0]
+        f[3] -= (v[1] * a1[2] - v[2] * a1[1]) + (v[4] * a2[2] - v[5] * a2[1])
+        f[4] -= (v[2] * a1[0] - v[0] * a1[2]) + (v[5] * a2[0] - v[3] * a2[2])
+        f[5] -= (v[0] * a1[1] - v[1] * a1[0]) + (v[3] * a2[1] - v[4] * a2[0])
+
+    # minus D(nu_r) nu_r
+    for i in range(6):
+        f[i] -= (P[P_DL + i] + P[P_DQ + i] * abs(nur[i])) * nur[i]
+
+    # minus g(eta), Fossen eq. 4.6
+    W = P[P_W]
+    B = P[P_B]
+    xg = P[P_RG]
+    yg = P[P_RG + 1]
+    zg = P[P_RG + 2]
+    f[0] -= (W - B) * st
+    f[1] -= -(W - B) * ct * sf
+    f[2] -= -(W - B) * ct * cf
+    f[3] -= -(yg * W - rb1 * B) * ct * cf + (zg * W - rb2 * B) * ct * sf
+    f[4] -= (zg * W - rb2 * B) * st + (xg * W - rb0 * B) * ct * cf
+    f[5] -= -(xg * W - rb0 * B) * ct * sf - (yg * W - rb1 * B) * st
+
+    # nu_dot = M^-1 f
+    for i in range(6):
+        s = 0.0
+        for j in range(6):
+            s += P[P_MINV + 6 * i + j] * f[j]
+        dx[NU + i] = s
+
+    # eta_dot = J(eta) nu (eqs. 1-3)
+    for i in range(3):
+        dx[i] = R[i, 0] * nu[0] + R[i, 1] * nu[1] + R[i, 2] * nu[2]
+    tt = st / ct
+    dx[3] = nu[3] + sf * tt * nu[4] + cf * tt * nu[5]
+    dx[4] = cf * nu[4] - sf * nu[5]
+    dx[5] = (sf * nu[4] + cf * nu[5]) / ct
+
+    # mean position low-pass
+    Tm = P[P_TMEAN]
+    for i in range(3):
+        dx[PMEAN + i] = (x[i] - x[PMEAN + i]) / Tm
+
+
+@njit(cache=True)
+def rk4_step_nb(t, dt, x, tau6, P, Wv):
+    """One classic RK4 step of :func:`rhs_nb` with ``tau6`` held; returns the new state (19,).
+
+    psi is wrapped to [-pi, pi) after the step. With the lag off, the lag states are set to
+    the command so that switching the lag on later is bumpless.
+    """
+    n = x.shape[0]
+    k1 = np.empty(n)
+    k2 = np.empty(n)
+    k3 = np.empty(n)
+    k4 = np.empty(n)
+    xs = np.empty(n)
+    rhs_nb(t, x, tau6, P, Wv, k1)
+    for i in range(n):
+        xs[i] = x[i] + 0.5 * dt * k1[i]
+    rhs_nb(t + 0.5 * dt, xs, tau6, P, Wv, k2)
+    for i in range(n):
+        xs[i] = x[i] + 0.5 * dt * k2[i]
+    rhs_nb(t + 0.5 * dt, xs, tau6, P, Wv, k3)
+    for i in range(n):
+        xs[i] = x[i] + dt * k3[i]
+    rhs_nb(t + dt, xs, tau6, P, Wv, k4)
+    out = np.empty(n)
+    for i in range(n):
+        out[i] = x[i] + dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+    out[5] = (out[5] + math.pi) % (2.0 * math.pi) - math.pi
+    if P[P_LAG] < 0.5:
+        out[THR] = tau6[0]
+        out[THR + 1] = tau6[1]
+        out[THR + 2] = tau6[2]
+        out[THR + 3] = tau6[5]
+    return out
+
+
+@njit(cache=True)
+def rk4_run_nb(k0, dt_ms, n, x, tau6, P, Wv):
+    """``n`` RK4 steps from tick ``k0`` (t = k dt, dt in integer ms) with ``tau6`` held; new state."""
+    dt = dt_ms / 1000.0
+    for i in range(n):
+        x = rk4_step_nb((k0 + i) * dt_ms / 1000.0, dt, x, tau6, P, Wv)
+    return x
+
+
+def dt_to_ms(dt: float | None) -> int:
+    """Validate a physics step and return it in integer milliseconds (default :data:`DEFAULT_DT`)."""
+    dt = DEFAULT_DT if dt is None else dt
+    if isinstance(dt, bool) or not isinstance(dt, (int, float)) or not math.isfinite(dt) or dt <= 0:
+        raise ValueError(f"dt: {dt!r} must be a positive number of seconds")
+    ms = round(dt * 1000.0)
+    if ms < 1 or abs(dt * 1000.0 - ms) > 1e-9:
+        raise ValueError(f"dt: {dt!r} s is not a whole number of milliseconds")
+    return int(ms)
+
+
+class VehicleModel:
+    """The vehicle's state and its fixed-step RK4 integration on an integer-ms tick clock.
+
+    Parameters
+    ----------
+    params : dict
+        Vehicle parameters (keys of :data:`sim.params.DEFAULT_PARAMS`; validated).
+    eta0, nu0 : array-like, shape (6,)
+        Initial pose (NED m, rad) and body velocity (m/s, rad/s).
+    dt : float or None
+        Physics step, s, a whole number of ms (default :data:`DEFAULT_DT`).
+    thruster_lag : bool
+        First-order thruster lag T_thr on the actuated DOFs.
+    current_ned : array-like, shape (3,)
+        Uniform current, NED, m/s.
+    waves : WaveComponents or None
+        Realised wave field (``realise()`` of a :mod:`sim.waves` field).
+    """
+
+    def __init__(self, params: dict, eta0=None, nu0=None, dt: float | None = None, *,
+                 thruster_lag: bool = True, current_ned=(0.0, 0.0, 0.0),
+                 waves: WaveComponents | None = None, mean_tau_s: float = MEAN_POSITION_TAU_S):
+        self.params = make_params(params)
+        self.dt_ms = dt_to_ms(dt)
+        self.dt = self.dt_ms / 1000.0
+        waves = waves if waves is not None else WaveComponents.calm()
+        self.waves = waves
+        self.P = pack_params(self.params, current_ned=current_ned, thruster_lag=thruster_lag,
+                             mean_tau_s=mean_tau_s, depth_m=waves.depth_m)
+        self.Wv = waves.table()
+        self.x = np.zeros(N_STATE)
+        self.x[ETA:ETA + 6] = _vec6("eta0", eta0)
+        self.x[NU:NU + 6] = _vec6("nu0", nu0)
+        self.x[PMEAN:PMEAN + 3] = self.x[0:3]
+        self.k = 0
+        self.tau6 = np.zeros(6)
+
+    @property
+    def t(self) -> float:
+        """Time, s (= k dt_ms / 1000)."""
+        return self.k * self.dt_ms / 1000.0
+
+    @property
+    def thruster_lag(self) -> bool:
+        return bool(self.P[P_LAG] > 0.5)
+
+    def set_command(self, tau6: np.ndarray) -> None:
+        """Set the held generalised command (6,), N and N m, applied from the next step."""
+        self.tau6 = np.array(tau6, dtype=float).reshape(6)
+
+    def step(self, n: int = 1) -> None:
+        """Advance ``n`` ticks with the held command."""
+        if n == 1:
+            self.x = rk4_step_nb(self.t, self.dt, self.x, self.tau6, self.P, self.Wv)
+        else:
+            self.x = rk4_run_nb(self.k, self.dt_ms, n, self.x, self.tau6, self.P, self.Wv)
+        self.k += n
+
+    def derivative(self) -> np.ndarray:
+        """State derivative at the current time and state, shape (19,)."""
+        dx = np.empty(N_STATE)
+        rhs_nb(self.t, self.x, self.tau6, self.P, self.Wv, dx)
+        return dx
+
+    def reset_thrust(self) -> None:
+        """Zero the command and the produced thrust (the lag states) at once."""
+        self.tau6 = np.zeros(6)
+        self.x[THR:THR + 4] = 0.0
+
+
+def _vec6(name: str, v) -> np.ndarray:
+    if v is None:
+        return np.zeros(6)
+    a = np.asarray(v, dtype=float)
+    if a.shape != (6,):
+        raise ValueError(f"{name}: expected shape (6,), got {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"{name}: contains non-finite values {a.tolist()}")
+    return a.copy()
+
+
+def simulate_open_loop(params: dict, tau: Callable[[float], np.ndarray], duration: float,
+                       dt: float | None = None) -> np.ndarray:
+    """Open-loop RK4 run of eqs. 1-5 from rest at the origin, no thruster lag or saturation.
+
+    Parameters
+    ----------
+    params : dict
+        Vehicle parameters, the keys of the reference JSON's "params" (validated).
+    tau : callable
+        ``tau(t) -> (6,)`` generalised force X, Y, Z, K, M, N (N, N m), body frame at CO;
+        evaluated at the start of each step (t = k dt on integer ms ticks) and held over it.
+    duration : float
+        Simulated time, s (a multiple of 0.1 s).
+    dt : float or None
+        Physics step, s; must divide 100 ms (default :data:`DEFAULT_DT`).
+
+    Returns
+    -------
+    ndarray, shape (round(duration / 0.1) + 1, 13)
+        Columns t, x, y, z, phi, theta, psi, u, v, w, p, q, r every 0.1 s (SI, rad).
+    """
+    dt_ms = dt_to_ms(dt)
+    if 100 % dt_ms:
+        raise ValueError(f"dt: {dt_ms} ms does not divide the 100 ms output interval")
+    if not (isinstance(duration, (int, float)) and duration >= 0 and math.isfinite(duration)):
+        raise ValueError(f"duration: {duration!r} must be a non-negative number of seconds")
+    n_out = round(duration / 0.1)
+    if abs(n_out * 0.1 - duration) > 1e-9:
+        raise ValueError(f"duration: {duration!r} s is not a multiple of 0.1 s")
+    model = VehicleModel(params, dt=dt_ms / 1000.0, thruster_lag=False)
+    per_out = 100 // dt_ms
+    out = np.empty((n_out + 1, 13))
+    out[0, 0] = 0.0
+    out[0, 1:] = model.x[:12]
+    for j in range(1, n_out + 1):
+        for _ in range(per_out):
+            tv = np.asarray(tau(model.t), dtype=float)
+            if tv.shape != (6,) or not np.all(np.isfinite(tv)):
+                raise ValueError(f"tau({model.t:g}) must return 6 finite numbers, got {tv!r}")
+            model.set_command(tv)
+            model.step()
+        out[j, 0] = model.k * dt_ms / 1000.0
+        out[j, 1:] = model.x[:12]
+    return out
