@@ -1,0 +1,176 @@
+"""Serial drivers over real pseudo-terminals (the virtual vehicle's PtyDevice end).
+
+Bytes split at arbitrary points, garbage between frames, checksum errors counted, the pty
+closed and reopened (the driver reconnects by path and resumes), a silent device turns stale.
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from core.drivers.dvl import DvlDriver
+from core.drivers.gyro import GyroDriver
+from core.protocols.dsp3000 import encode_dsp3000
+from core.protocols.pd0 import iter_pd0
+from sim.virtual import PtyDevice
+
+
+def wait_for(pred, timeout=3.0, step=0.005):
+    t_end = time.monotonic() + timeout
+    while time.monotonic() < t_end:
+        if pred():
+            return True
+        time.sleep(step)
+    return bool(pred())
+
+
+def write_split(dev: PtyDevice, data: bytes, rng: np.random.Generator, n_chunks: int, pause=0.002):
+    cuts = np.sort(rng.choice(np.arange(1, len(data)), size=min(n_chunks, len(data) - 1), replace=False))
+    for a, b in zip(np.r_[0, cuts], np.r_[cuts, len(data)]):
+        assert dev.write(data[a:b]) == b - a
+        time.sleep(pause)
+
+
+@pytest.fixture
+def gyro_pair(tmp_path):
+    dev = PtyDevice(tmp_path / "gyro")
+    drv = GyroDriver(str(tmp_path / "gyro"), stale_s=0.1)
+    assert wait_for(lambda: drv.port.connected)
+    yield dev, drv
+    drv.close()
+    dev.close()
+
+
+@pytest.fixture
+def adcp(shared) -> bytes:
+    return (shared / "data" / "dvl" / "adcp_auv_51.pd0").read_bytes()
+
+
+def test_gyro_sends_rrr_on_open_and_decodes_split_records_with_sign(tmp_path):
+    dev = PtyDevice(tmp_path / "gyro")
+    drv = GyroDriver(str(tmp_path / "gyro"), sign=-1.0)
+    try:
+        assert wait_for(lambda: b"RRR" in dev.read() if drv.port.connected else False)
+        data = b"".join(encode_dsp3000(0.5 + 0.001 * i) for i in range(40))
+        write_split(dev, data, np.random.default_rng(1), 60)
+        assert wait_for(lambda: drv.records >= 40)
+        s = drv.drain()
+        assert len(s) == 40
+        np.testing.assert_allclose([x.r for x in s], -np.radians(0.5 + 0.001 * np.arange(40)), atol=1e-9)
+        assert drv.health.decode_errors == 0
+        assert all(b.t >= a.t for a, b in zip(s, s[1:]))
+    finally:
+        drv.close()
+        dev.close()
+
+
+def test_gyro_garbage_between_records_counted_and_valid_records_kept(gyro_pair):
+    dev, drv = gyro_pair
+    dev.write(encode_dsp3000(1.0))
+    dev.write(b"\x00\xffNOISE\r\n")
+    dev.write(encode_dsp3000(2.0))
+    dev.write(b"    12.5x0000   1\r\n")  # 21 bytes, not a number
+    dev.write(encode_dsp3000(3.0, valid=False))
+    dev.write(encode_dsp3000(4.0))
+    assert wait_for(lambda: drv.records >= 4)
+    s = drv.drain()
+    np.testing.assert_allclose([x.r for x in s if x.valid], np.radians([1.0, 2.0, 4.0]))
+    assert [x.valid for x in s] == [True, True, False, True]
+    assert drv.health.decode_errors == 2
+
+
+def test_gyro_silent_device_goes_stale_without_crash(gyro_pair):
+    dev, drv = gyro_pair
+    for i in range(20):
+        dev.write(encode_dsp3000(0.1))
+        time.sleep(0.01)
+    assert wait_for(lambda: drv.records >= 20)
+    h = drv.health_at(time.monotonic())
+    assert not h.stale and h.connected and h.age_s < 0.1
+    time.sleep(0.25)  # silent, still plugged in
+    h = drv.health_at(time.monotonic())
+    assert h.stale and h.connected and h.age_s >= 0.25
+    dev.write(encode_dsp3000(0.2))
+    assert wait_for(lambda: not drv.health_at(time.monotonic()).stale, 1.0)
+
+
+def test_gyro_pty_closed_and_reopened_reconnects_and_resumes(gyro_pair):
+    dev, drv = gyro_pair
+    dev.write(encode_dsp3000(1.0))
+    assert wait_for(lambda: drv.records == 1)
+    dev.read()
+    dev.write(encode_dsp3000(9.0)[:10])  # torn record: the unplug cuts it
+    time.sleep(0.05)
+    dev.unplug()
+    assert wait_for(lambda: not drv.health_at(time.monotonic()).connected, 1.0)
+    assert "lost" in drv.health.detail or "cannot open" in drv.health.detail
+    time.sleep(0.3)  # a few failed reopen attempts with backoff
+    dev.replug()
+    assert wait_for(lambda: drv.port.opens == 2, 3.0)
+    assert wait_for(lambda: b"RRR" in dev.read(), 1.0)  # mode command re-sent after reopen
+    for v in (5.0, 6.0, 7.0):
+        dev.write(encode_dsp3000(v))
+    assert wait_for(lambda: drv.records >= 3, 2.0)
+    r = [x.r for x in drv.drain()]
+    np.testing.assert_allclose(r[-2:], np.radians([6.0, 7.0]))  # first record after reopen may be skipped (resync)
+    assert np.radians(9.0) not in r
+    assert drv.health_at(time.monotonic()).connected
+
+
+def test_dvl_pd0_real_file_split_with_garbage_and_a_bad_checksum(tmp_path, adcp):
+    ens = iter_pd0(adcp)
+    assert len(ens) == 51
+    # rebuild the byte stream frame by frame from the file, garbage between frames,
+    # and one frame with a corrupted checksum
+    frames, i = [], 0
+    while i < len(adcp):
+        n = int.from_bytes(adcp[i + 2:i + 4], "little")
+        frames.append(adcp[i:i + n + 2])
+        i += n + 2
+    assert len(frames) == 51
+    bad = bytearray(frames[10])
+    bad[-1] ^= 0x55
+    frames[10] = bytes(bad)
+    stream = b"".join(f + (b"\x00\x7f\x13GARBAGE" if k % 7 == 3 else b"") for k, f in enumerate(frames))
+    dev = PtyDevice(tmp_path / "dvl")
+    drv = DvlDriver(str(tmp_path / "dvl"), fmt="pd0")
+    try:
+        assert wait_for(lambda: drv.port.connected)
+        write_split(dev, stream, np.random.default_rng(7), 120, pause=0.001)
+        assert wait_for(lambda: drv.records >= 50, 3.0)
+        time.sleep(0.05)
+        s = drv.drain()
+        assert len(s) == 50
+        assert drv.health.decode_errors >= 1
+        # PROTOCOLS.md §1.6: first ensemble u = +0.137, v = +0.058, w = +0.012 m/s
+        assert (s[0].u, s[0].v, s[0].w) == pytest.approx((0.137, 0.058, 0.012), abs=1e-9)
+        assert s[0].altitude == pytest.approx(np.mean([14.23, 14.26, 13.69, 14.81]), abs=1e-9)
+        assert all(x.valid for x in s)
+    finally:
+        drv.close()
+        dev.close()
+
+
+def test_dvl_mounting_rotation_applied(tmp_path, adcp):
+    n = int.from_bytes(adcp[2:4], "little")
+    dev = PtyDevice(tmp_path / "dvl")
+    drv = DvlDriver(str(tmp_path / "dvl"), fmt="pd0", mounting_deg=90.0)
+    try:
+        assert wait_for(lambda: drv.port.connected)
+        dev.write(adcp[:n + 2])
+        assert wait_for(lambda: drv.records == 1)
+        s = drv.drain()[0]
+        # DVL forward axis along body starboard: v_body = Rz(90 deg) (0.137, 0.058) = (-0.058, 0.137)
+        assert (s.u, s.v, s.w) == pytest.approx((-0.058, 0.137, 0.012), abs=1e-9)
+    finally:
+        drv.close()
+        dev.close()
+
+
+def test_dvl_rejects_unknown_format_and_bad_gyro_sign(tmp_path):
+    with pytest.raises(ValueError, match="dvl: format must be one of pd0, pd6, got 'pd4'"):
+        DvlDriver(str(tmp_path / "x"), fmt="pd4")
+    with pytest.raises(ValueError, match="gyro: sign must be"):
+        GyroDriver(str(tmp_path / "x"), sign=2)
