@@ -1,0 +1,144 @@
+"""Keller bus codec: CRC, F48/F73/F74, exceptions, echo, streams; the PROTOCOLS.md §3 frames."""
+from __future__ import annotations
+
+import struct
+
+import pytest
+
+from core.protocols import DecodeError
+from core.protocols.keller import (
+    CH_P1, CH_TOB1, F48_INIT, F73_READ_FLOAT, KellerRequest, KellerRequestStream, KellerStream,
+    crc16_modbus, decode_request, decode_response, depth_from_pressure, encode_exception,
+    encode_f48_request, encode_f48_response, encode_f73_request, encode_f73_response,
+    encode_f74_request, encode_f74_response, to_depth_sample,
+)
+
+H = bytes.fromhex
+
+
+def test_crc16_modbus_check_values():
+    assert crc16_modbus(b"123456789") == 0x4B37
+    assert encode_f48_request(2) == H("02 30 C4 00")
+
+
+# PROTOCOLS.md §3 worked frames: (request, response, channel, value)
+WORKED = [
+    ("FA 49 01 A1 A7", "FA 49 3F 6D BA AC 00 1A 1B", 250, CH_P1, 0.9286296),
+    ("01 49 01 50 D6", "01 49 3F 6D B1 53 00 E7 61", 1, CH_P1, 0.9284870),
+    ("01 49 02 51 96", "01 49 3F 6D B2 F2 00 77 E8", 1, 2, 0.9285117),
+    ("FA 49 04 A2 67", "FA 49 41 C9 B8 00 00 E0 CC", 250, CH_TOB1, 25.21484),
+    ("01 49 04 53 16", "01 49 41 CA 51 80 00 5F 36", 1, CH_TOB1, 25.28979),
+]
+
+
+@pytest.mark.parametrize("req, resp, addr, ch, value", WORKED)
+def test_worked_frames_encode_and_decode_to_stated_values(req, resp, addr, ch, value):
+    assert encode_f73_request(addr, ch) == H(req)
+    assert decode_request(H(req)) == KellerRequest(addr, F73_READ_FLOAT, ch)
+    r = decode_response(H(resp), request=H(req))
+    assert r.ok and r.address == addr and r.function == 0x49 and r.stat == 0
+    assert r.value == pytest.approx(value, rel=2e-7)
+    assert encode_f73_response(addr, r.value, r.stat) == H(resp)
+
+
+def test_f48_request_to_address_1_and_reply_class_5_group_20():
+    assert encode_f48_request(1) == H("01 30 34 00")
+    wire = encode_f48_response(1, device_class=5, group=20, year=16, week=10, buffer=0, stat=0)
+    assert wire[:4] == H("01 30 05 14") and len(wire) == 10
+    r = decode_response(wire, request=encode_f48_request(1))
+    assert (r.device_class, r.group, r.year, r.week, r.stat) == (5, 20, 16, 10, 0)
+    assert decode_request(encode_f48_request(1)) == KellerRequest(1, F48_INIT, None)
+
+
+def test_f74_round_trip_int32_big_endian():
+    wire = encode_f74_response(1, -123456, stat=0)
+    assert wire[2:6] == struct.pack(">i", -123456)
+    r = decode_response(wire, request=encode_f74_request(1, CH_P1))
+    assert r.value == -123456 and isinstance(r.value, int)
+
+
+def test_exception_32_not_initialised():
+    wire = encode_exception(1, F73_READ_FLOAT, 32)
+    assert wire[:3] == H("01 C9 20") and len(wire) == 5
+    r = decode_response(wire, request=encode_f73_request(1, CH_P1))
+    assert not r.ok and r.exception == 32 and r.function == 0x49
+    assert "not initialised" in r.exception_text
+    with pytest.raises(DecodeError, match="exception 32"):
+        to_depth_sample(r, 0.0)
+
+
+def test_echo_is_stripped_and_checked():
+    req = encode_f73_request(1, CH_P1)
+    resp = H("01 49 3F 6D B1 53 00 E7 61")
+    r = decode_response(req + resp, request=req, echo=True)
+    assert r.value == pytest.approx(0.9284870, rel=2e-7)
+    with pytest.raises(DecodeError, match="echo at offset 0: expected 01 49 01 50 d6, got 01 49 01 50 d7"):
+        decode_response(req[:-1] + b"\xd7" + resp, request=req, echo=True)
+
+
+def test_bad_crc_names_offset_expected_and_got():
+    with pytest.raises(DecodeError, match="CRC at offset 7: expected 1A 1B, got 1A 1C"):
+        decode_response(H("FA 49 3F 6D BA AC 00 1A 1C"))
+
+
+def test_reply_from_wrong_function_or_address_rejected():
+    resp = H("01 49 3F 6D B1 53 00 E7 61")
+    with pytest.raises(DecodeError, match="answers function 0x49, request was 0x30"):
+        decode_response(resp, request=encode_f48_request(1))
+    with pytest.raises(DecodeError, match="from address 1, request was to 2"):
+        decode_response(resp, request=encode_f73_request(2, 1))
+
+
+def test_depth_from_p1_with_rho_and_atmospheric_offset():
+    # 1.5 bar absolute, 1.0 bar at the surface, fresh water 1000 kg/m3: 0.5e5 / (1000 g)
+    assert depth_from_pressure(1.5, 1.0, rho=1000.0) == pytest.approx(5.0985, abs=1e-4)
+    r = decode_response(encode_f73_response(1, 1.5))
+    s = to_depth_sample(r, 2.0, p_atm_bar=1.0, rho=1000.0)
+    assert s.t == 2.0 and s.z == pytest.approx(0.5e5 / (1000.0 * 9.80665), rel=1e-6)
+    bad = decode_response(encode_f73_response(1, 1.5, stat=0b10))
+    with pytest.raises(DecodeError, match="P1 error bit set"):
+        to_depth_sample(bad, 0.0)
+
+
+def test_master_stream_with_echo_one_byte_at_a_time_and_garbage():
+    s = KellerStream(echo=True)
+    frames = []
+    for _, resp, addr, ch, value in WORKED:
+        req = encode_f73_request(addr, ch)
+        s.expect(req)
+        frames.append(req + H(resp))
+    data = b"".join(frames)
+    out = []
+    for i in range(len(data)):
+        out += s.feed(data[i:i + 1])
+    assert [r.value for r in out] == pytest.approx([w[4] for w in WORKED], rel=2e-7)
+    assert s.errors == 0 and s.skipped_bytes == 0
+    s2 = KellerStream()
+    bad = bytearray(H(WORKED[0][1]))
+    bad[4] ^= 1
+    out = s2.feed(b"\x00\x00" + bytes(bad) + H(WORKED[1][1]))
+    assert [r.address for r in out] == [1]
+    assert s2.errors >= 1 and s2.skipped_bytes == 2 + len(bad)
+
+
+def test_slave_stream_parses_requests_and_flags_unknown_function():
+    unknown = b"\x01\x45" + struct.pack(">H", crc16_modbus(b"\x01\x45"))  # F69 serial number
+    data = encode_f48_request(1) + encode_f73_request(1, CH_P1) + unknown + encode_f73_request(250, CH_TOB1)
+    s = KellerRequestStream()
+    out = []
+    for i in range(len(data)):
+        out += s.feed(data[i:i + 1])
+    assert out == [KellerRequest(1, 0x30), KellerRequest(1, 0x49, 1), KellerRequest(1, 0x45),
+                   KellerRequest(250, 0x49, 4)]
+    assert s.errors == 0
+    s.feed(b"\x01\x49\x01\x00\x00")  # bad CRC
+    assert s.errors == 1 and "CRC at offset 3" in s.last_error
+
+
+def test_encoders_reject_out_of_range_values():
+    with pytest.raises(ValueError, match="address 300"):
+        encode_f73_request(300)
+    with pytest.raises(ValueError, match="not finite"):
+        encode_f73_response(1, float("inf"))
+    with pytest.raises(ValueError, match="does not fit int32"):
+        encode_f74_response(1, 2**31)
