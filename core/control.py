@@ -35,7 +35,7 @@ Setpoint steps therefore produce no derivative impulse.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, field, fields, replace
 from typing import Any, Mapping
 
 import numpy as np
@@ -268,6 +268,32 @@ class NominalModel:
     r_b: np.ndarray
     tau_max: np.ndarray
     params: dict
+    _M4: tuple = field(init=False, repr=False)
+    _Ms: tuple = field(init=False, repr=False)
+    _Dl4: tuple = field(init=False, repr=False)
+    _Dq4: tuple = field(init=False, repr=False)
+    _tmax: tuple = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        # plain-float copies of the actuated rows for the per-tick scalar path
+        r = list(ACTUATED)
+        s = object.__setattr__
+        s(self, "_M4", tuple(tuple(float(v) for v in row) for row in self.M[np.ix_(r, r)]))
+        Ms = 0.5 * (self.M + self.M.T)
+        s(self, "_Ms", tuple(tuple(float(v) for v in row) for row in Ms))
+        s(self, "_Dl4", tuple(float(self.Dl[i]) for i in r))
+        s(self, "_Dq4", tuple(float(self.Dq[i]) for i in r))
+        s(self, "_tmax", tuple(float(v) for v in self.tau_max))
+
+    def _G4(self, phi: float, theta: float) -> tuple[float, float, float, float]:
+        """Actuated rows (u, v, w, r) of :meth:`G`, as floats."""
+        W, B = self.W, self.B
+        xg, yg, zg = (float(a) for a in self.r_g)
+        xb, yb, zb = (float(a) for a in self.r_b)
+        sf, cf = math.sin(phi), math.cos(phi)
+        st, ct = math.sin(theta), math.cos(theta)
+        return ((W - B) * st, -(W - B) * ct * sf, -(W - B) * ct * cf,
+                -(xg * W - xb * B) * ct * sf - (yg * W - yb * B) * st)
 
     @staticmethod
     def from_params(params: Mapping[str, Any] | None = None) -> "NominalModel":
@@ -370,6 +396,23 @@ class NominalModel:
 # the laws
 
 
+def _rot(phi: float, theta: float, psi: float) -> tuple:
+    """J1 (eq. 2) as nested tuples of floats (fast path for the per-tick laws)."""
+    cf, sf = math.cos(phi), math.sin(phi)
+    ct, st = math.cos(theta), math.sin(theta)
+    cp, sp = math.cos(psi), math.sin(psi)
+    return ((cp * ct, cp * st * sf - sp * cf, cp * cf * st + sp * sf),
+            (sp * ct, sf * st * sp + cp * cf, st * sp * cf - cp * sf),
+            (-st, ct * sf, ct * cf))
+
+
+def _mul_t(J: tuple, a: float, b: float, c: float) -> tuple[float, float, float]:
+    """J^T [a, b, c]."""
+    return (J[0][0] * a + J[1][0] * b + J[2][0] * c,
+            J[0][1] * a + J[1][1] * b + J[2][1] * c,
+            J[0][2] * a + J[1][2] * b + J[2][2] * c)
+
+
 def kinematic_control(e_x: float, e_z: float, e_psi: float, phi: float, theta: float, psi: float,
                       ydot_d: float, gains: Gains) -> tuple[np.ndarray, float]:
     """Desired velocities of the sonar point, paper eq. 7.
@@ -396,14 +439,14 @@ def kinematic_control(e_x: float, e_z: float, e_psi: float, phi: float, theta: f
     r_d : float
         Desired yaw rate, rad/s.
     """
-    Jt = J1(phi, theta, psi).T  # J1 is a rotation: J1^-1 = J1^T
-    v1_d = Jt @ np.array([-gains.kx * e_x, ydot_d, -gains.kz * e_z])
+    J = _rot(phi, theta, psi)  # J1 is a rotation: J1^-1 = J1^T
+    v1_d = _mul_t(J, -gains.kx * e_x, ydot_d, -gains.kz * e_z)
     r_d = -2.0 * gains.kpsi * (math.cos(theta) / math.cos(phi)) * e_psi
-    return v1_d, r_d
+    return np.array(v1_d), r_d
 
 
 def kinematic_control_rates(e_x: float, e_z: float, phi: float, theta: float, psi: float,
-                            ydot_d: float, v1_sonar: np.ndarray, r: float,
+                            ydot_d: float, v1_sonar, r: float,
                             gains: Gains) -> tuple[np.ndarray, float]:
     """Time derivative of eq. 7 along the estimated motion (analytic, no differencing).
 
@@ -419,7 +462,7 @@ def kinematic_control_rates(e_x: float, e_z: float, phi: float, theta: float, ps
         rad.
     ydot_d : float
         m/s.
-    v1_sonar : ndarray, shape (3,)
+    v1_sonar : array-like, shape (3,)
         Estimated body velocity of the sonar point, m/s.
     r : float
         Estimated yaw rate, rad/s.
@@ -432,19 +475,18 @@ def kinematic_control_rates(e_x: float, e_z: float, phi: float, theta: float, ps
     r_d_dot : float
         rad/s^2.
     """
-    J = J1(phi, theta, psi)
-    v1_d = J.T @ np.array([-gains.kx * e_x, ydot_d, -gains.kz * e_z])
-    eta1_dot = J @ v1_sonar
-    w_dot = np.array([-gains.kx * eta1_dot[0], 0.0, -gains.kz * eta1_dot[2]])
-    omega = np.array([0.0, 0.0, r])
-    v1_d_dot = -np.cross(omega, v1_d) + J.T @ w_dot
-    r_d_dot = -2.0 * gains.kpsi * r
-    return v1_d_dot, r_d_dot
+    J = _rot(phi, theta, psi)
+    ud, vd, wd = _mul_t(J, -gains.kx * e_x, ydot_d, -gains.kz * e_z)
+    us, vs, ws = (float(a) for a in v1_sonar)
+    Xdot = J[0][0] * us + J[0][1] * vs + J[0][2] * ws
+    zdot = J[2][0] * us + J[2][1] * vs + J[2][2] * ws
+    a, b, c = _mul_t(J, -gains.kx * Xdot, 0.0, -gains.kz * zdot)
+    # -omega x v1_d with omega = (0, 0, r): -(-r vd, r ud, 0) = (r vd, -r ud, 0)
+    return np.array([a + r * vd, b - r * ud, c]), -2.0 * gains.kpsi * r
 
 
-def dynamic_control(nu_d: np.ndarray, nu_d_dot: np.ndarray, nu: np.ndarray, phi: float,
-                    theta: float, psi: float, e_x: float, e_z: float, e_psi: float,
-                    model: NominalModel, gains: Gains,
+def dynamic_control(nu_d, nu_d_dot, nu, phi: float, theta: float, psi: float,
+                    e_x: float, e_z: float, e_psi: float, model: "NominalModel", gains: Gains,
                     lever_arm: tuple[float, float, float] = LEVER_ARM_DEFAULT) -> np.ndarray:
     """Model-based force/torque law, paper eq. 8 (before saturation), at CO.
 
@@ -452,13 +494,15 @@ def dynamic_control(nu_d: np.ndarray, nu_d_dot: np.ndarray, nu: np.ndarray, phi:
     - [k_u e_u, k_v e_v, k_w e_w, k_r e_r] - [J1^T [e_x, 0, e_z]; (c phi / c theta) e_psi]``
     where the bars are the u, v, w, r rows of the nominal model and ``nu_d``, ``nu_d_dot``
     have zero roll/pitch entries. The position-error force acts at the sonar point; moved to
-    CO it adds ``l F_y`` to N (module docstring).
+    CO it adds ``l F_y`` to N (module docstring). Written out in scalars for speed; equal to
+    the matrix form with :meth:`NominalModel.C`, :meth:`NominalModel.D`, :meth:`NominalModel.G`
+    (tested).
 
     Parameters
     ----------
-    nu_d, nu_d_dot : ndarray, shape (4,)
+    nu_d, nu_d_dot : array-like, shape (4,)
         Desired u, v, w, r at CO and their derivatives (m/s, rad/s; m/s^2, rad/s^2).
-    nu : ndarray, shape (6,)
+    nu : array-like, shape (6,)
         Estimated velocity at CO [u, v, w, p, q, r] (p, q = 0 when not measured).
     phi, theta, psi : float
         rad (psi wall-relative).
@@ -473,18 +517,49 @@ def dynamic_control(nu_d: np.ndarray, nu_d_dot: np.ndarray, nu: np.ndarray, phi:
     tau : ndarray, shape (4,)
         X, Y, Z (N), N (N m), unsaturated.
     """
+    ud, vd, wd, rd = (float(a) for a in nu_d)
+    M4 = model._M4
+    dd = [float(a) for a in nu_d_dot]
+    n6 = [float(a) for a in nu]
+    Ms = model._Ms
+    # a = M11 v1 + M12 v2 (top three rows of the symmetrised M times nu)
+    a0 = sum(Ms[0][j] * n6[j] for j in range(6))
+    a1 = sum(Ms[1][j] * n6[j] for j in range(6))
+    # C(nu) nu_d, actuated rows, nu_d = (ud, vd, wd, 0, 0, rd):
+    #   rows u, v, w: -S(a) (0, 0, rd) = (-a1 rd, a0 rd, 0);  row r: a1 ud - a0 vd
+    Cn = (-a1 * rd, a0 * rd, 0.0, a1 * ud - a0 * vd)
+    Dl, Dq = model._Dl4, model._Dq4
+    n4 = (n6[0], n6[1], n6[2], n6[5])
+    nd = (ud, vd, wd, rd)
+    G = model._G4(phi, theta)
+    k = (gains.ku, gains.kv, gains.kw, gains.kr)
+    J = _rot(phi, theta, psi)
+    Fx, Fy, Fz = _mul_t(J, e_x, 0.0, e_z)
+    pos = (Fx, Fy, Fz, (math.cos(phi) / math.cos(theta)) * e_psi + float(lever_arm[0]) * Fy)
+    out = np.empty(4)
+    for i in range(4):
+        out[i] = (M4[i][0] * dd[0] + M4[i][1] * dd[1] + M4[i][2] * dd[2] + M4[i][3] * dd[3]
+                  + Cn[i] + (Dl[i] + Dq[i] * abs(n4[i])) * nd[i] + G[i]
+                  - k[i] * (n4[i] - nd[i]) - pos[i])
+    return out
+
+
+def dynamic_control_matrix(nu_d, nu_d_dot, nu, phi: float, theta: float, psi: float,
+                           e_x: float, e_z: float, e_psi: float, model: "NominalModel",
+                           gains: Gains,
+                           lever_arm: tuple[float, float, float] = LEVER_ARM_DEFAULT) -> np.ndarray:
+    """Eq. 8 in plain matrix form (reference for :func:`dynamic_control`; same arguments)."""
     nu = np.asarray(nu, dtype=float)
-    nd6 = np.zeros(6)
-    nd6[list(ACTUATED)] = nu_d
-    ndd6 = np.zeros(6)
-    ndd6[list(ACTUATED)] = nu_d_dot
     rows = list(ACTUATED)
+    nd6 = np.zeros(6)
+    nd6[rows] = nu_d
+    ndd6 = np.zeros(6)
+    ndd6[rows] = nu_d_dot
     ff = (model.M @ ndd6)[rows] + ((model.C(nu) + model.D(nu)) @ nd6)[rows] + model.G(phi, theta)[rows]
     e_nu = nu[rows] - np.asarray(nu_d, dtype=float)
     k = np.array([gains.ku, gains.kv, gains.kw, gains.kr])
     F = J1(phi, theta, psi).T @ np.array([e_x, 0.0, e_z])
-    lx = float(lever_arm[0])
-    pos = np.array([F[0], F[1], F[2], (math.cos(phi) / math.cos(theta)) * e_psi + lx * F[1]])
+    pos = np.array([F[0], F[1], F[2], (math.cos(phi) / math.cos(theta)) * e_psi + lever_arm[0] * F[1]])
     return ff - k * e_nu - pos
 
 
@@ -565,14 +640,24 @@ class WallFollower:
         e_z = z - sp.z_d
         e_psi = wrap(psi - sp.psi_d)
         v1_d_s, r_d = kinematic_control(e_x, e_z, e_psi, phi, theta, psi, sp.ydot_d, g)
-        v1_s = np.array([u, v + lx * r, w])        # sonar-point velocity (q dropped)
+        v1_s = (u, v + lx * r, w)        # sonar-point velocity (q dropped)
         v1_dd_s, r_dd = kinematic_control_rates(e_x, e_z, phi, theta, psi, sp.ydot_d, v1_s, r, g)
-        nu_d = np.array([v1_d_s[0], v1_d_s[1] - lx * r_d, v1_d_s[2], r_d])
-        nu_d_dot = np.array([v1_dd_s[0], v1_dd_s[1] - lx * r_dd, v1_dd_s[2], r_dd])
-        nu = np.array([u, v, w, 0.0, 0.0, r])
+        nu_d = (v1_d_s[0], v1_d_s[1] - lx * r_d, v1_d_s[2], r_d)
+        nu_d_dot = (v1_dd_s[0], v1_dd_s[1] - lx * r_dd, v1_dd_s[2], r_dd)
+        nu = (u, v, w, 0.0, 0.0, r)
         tau_raw = dynamic_control(nu_d, nu_d_dot, nu, phi, theta, psi, e_x, e_z, e_psi,
                                   self.model, g, self.lever_arm)
-        tau, sat = saturate(tau_raw, self.model.tau_max)
-        ydot = float(J1(phi, theta, psi)[1] @ v1_s)
-        return ControlOutput(tau, tau_raw, sat, nu_d, nu_d_dot, float(x - sp.x_d), e_psi,
-                             e_z, ydot - sp.ydot_d)
+        tm = self.model._tmax
+        tau = np.empty(4)
+        sat = np.zeros(4, bool)
+        for i in range(4):
+            t_i = tau_raw[i]
+            if t_i > tm[i]:
+                t_i, sat[i] = tm[i], True
+            elif t_i < -tm[i]:
+                t_i, sat[i] = -tm[i], True
+            tau[i] = t_i
+        J = _rot(phi, theta, psi)
+        ydot = J[1][0] * v1_s[0] + J[1][1] * v1_s[1] + J[1][2] * v1_s[2]
+        return ControlOutput(tau, tau_raw, sat, np.array(nu_d), np.array(nu_d_dot),
+                             float(x - sp.x_d), e_psi, e_z, ydot - sp.ydot_d)

@@ -156,3 +156,68 @@ def test_perturbed_model_is_off_by_error_with_mixed_signs_and_seeded():
     np.testing.assert_array_equal(a.M, b.M)
     with pytest.raises(ValueError, match="model error"):
         base.perturbed(1.5, np.random.default_rng(0))
+
+
+def test_scalar_eq8_equals_matrix_form_with_coriolis_and_restoring():
+    """The per-tick scalar eq. 8 equals the full-matrix M, C(nu), D(nu), G(eta) form."""
+    from core.control import dynamic_control_matrix
+    model = NominalModel.from_params({"buoy_excess_N": 3.0}).perturbed(0.2, np.random.default_rng(7))
+    rng = np.random.default_rng(1)
+    for _ in range(20):
+        nu_d, nu_dd = rng.normal(0, 0.3, 4), rng.normal(0, 0.2, 4)
+        nu = rng.normal(0, 0.3, 6)
+        ang = rng.normal(0, 0.1, 3)
+        e = rng.normal(0, 0.5, 3)
+        a = dynamic_control(nu_d, nu_dd, nu, *ang, *e, model, PAPER)
+        b = dynamic_control_matrix(nu_d, nu_dd, nu, *ang, *e, model, PAPER)
+        np.testing.assert_allclose(a, b, atol=1e-10)
+
+
+def _closed_loop_on_truth(model_error: float, seed: int, x0: float, psi0_deg: float, z0: float,
+                          duration: float = 60.0):
+    """Eqs. 7-8 at 50 Hz on the simulator's true state (sim.dynamics RK4, 10 ms, thruster lag),
+    wall facing north 5 m ahead. Returns rows (t, x - x_d, psi_deg, z - z_d, ydot - ydot_d)."""
+    from sim.dynamics import VehicleModel
+    from sim.params import make_params
+    from sim.world import Wall
+
+    wall = Wall((5.0, 0.0), 0.0)
+    params = make_params()
+    model = NominalModel.from_params(params)
+    if model_error:
+        model = model.perturbed(model_error, np.random.default_rng(seed))
+    psi0 = math.radians(psi0_deg)
+    vm = VehicleModel(params, eta0=[5.0 - x0 - 0.35 * math.cos(psi0), -0.35 * math.sin(psi0), z0, 0, 0, psi0],
+                      dt=0.01)
+    wf = WallFollower(model, PAPER, Setpoint(x_d=2.5, psi_d=0.0, z_d=0.75, ydot_d=0.025))
+    rows = []
+    for _ in range(int(duration * 50)):
+        n, e, z, phi, theta, psi = vm.x[:6]
+        u, v, w, p, q, r = vm.x[6:12]
+        ps = np.array([n + 0.35 * math.cos(psi) * math.cos(theta), e + 0.35 * math.sin(psi) * math.cos(theta)])
+        x, pw = wall.distance(ps), wall.relative_yaw(psi)
+        out = wf.step(x, pw, z, phi, theta, u, v, w, r)
+        vm.set_command([out.tau[0], out.tau[1], out.tau[2], 0.0, 0.0, out.tau[3]])
+        vm.step(2)
+        rows.append((vm.t, out.e_x, math.degrees(pw), out.e_z, out.e_ydot))
+    return np.array(rows)
+
+
+@pytest.mark.parametrize("model_error,seed,x0,psi0_deg,z0", [
+    (0.0, 0, 4.0, 25.0, 0.2),     # the paper's start, exact model
+    (0.2, 1, 4.0, 25.0, 0.2),     # 20 % model error
+    (0.2, 2, 1.6, -20.0, 1.5),    # start too close, yawed the other way, too deep
+])
+def test_closed_loop_on_true_state_converges_from_away(model_error, seed, x0, psi0_deg, z0):
+    rows = _closed_loop_on_truth(model_error, seed, x0, psi0_deg, z0)
+    t = rows[:, 0]
+    assert abs(rows[0, 1]) > 0.8  # it really started away from the setpoint
+    late = t >= 30.0
+    assert np.abs(rows[late, 1]).max() < 0.01      # x within 1 cm
+    assert np.abs(rows[late, 2]).max() < 0.5       # psi within 0.5 deg
+    assert np.abs(rows[late, 3]).max() < 0.01      # depth within 1 cm
+    # along-wall speed: 1 s averages within the paper's calm-water 5 mm/s
+    ydot_avg = np.convolve(rows[:, 4], np.ones(50) / 50, "valid")[late[49:]]
+    assert np.abs(ydot_avg).max() < 0.005
+    # and no collision with the wall on the way in
+    assert (rows[:, 1] + 2.5).min() > 1.0
