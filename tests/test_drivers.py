@@ -174,3 +174,105 @@ def test_dvl_rejects_unknown_format_and_bad_gyro_sign(tmp_path):
         DvlDriver(str(tmp_path / "x"), fmt="pd4")
     with pytest.raises(ValueError, match="gyro: sign must be"):
         GyroDriver(str(tmp_path / "x"), sign=2)
+
+
+# ------------------------------------------------------------------------------- Keller depth
+from core.drivers.depth import KellerDepthDriver  # noqa: E402
+from core.protocols.keller import depth_from_pressure  # noqa: E402
+from sim.virtual import KellerSlave  # noqa: E402
+
+
+@pytest.mark.parametrize("echo", [False, True])
+def test_keller_init_then_polls_at_rate_and_converts_depth(tmp_path, echo):
+    dev = PtyDevice(tmp_path / "depth")
+    slave = KellerSlave(dev, p1_bar=lambda: 1.01325 + 0.0735, temperature_c=lambda: 17.5, echo=echo)
+    drv = KellerDepthDriver(str(tmp_path / "depth"), echo=echo, rho=1000.0, p_atm_bar=1.01325,
+                            poll_hz=20.0, tob1_every=5)
+    try:
+        assert wait_for(lambda: drv.health.count >= 2, 2.0)
+        n0, t0 = drv.health.count, time.monotonic()
+        time.sleep(1.0)
+        rate = (drv.health.count - n0) / (time.monotonic() - t0)
+        assert 18.0 <= rate <= 21.0, rate
+        s = drv.drain()
+        # f32 on the wire: 1.08675 bar to ~1e-7 bar, i.e. ~1 micrometre of depth
+        assert s[-1].z == pytest.approx(depth_from_pressure(1.08675, 1.01325, 1000.0), abs=2e-6)
+        assert s[-1].z == pytest.approx(0.7495, abs=1e-3)
+        assert drv.inits == 1 and drv.initialised
+        assert drv.temperature_c == pytest.approx(17.5)
+        assert drv.health.decode_errors == 0
+    finally:
+        drv.close()
+        slave.close()
+        dev.close()
+
+
+def test_keller_exception_32_after_power_cycle_reinitialises(tmp_path):
+    dev = PtyDevice(tmp_path / "depth")
+    slave = KellerSlave(dev, p1_bar=lambda: 1.2)
+    drv = KellerDepthDriver(str(tmp_path / "depth"), poll_hz=20.0)
+    try:
+        assert wait_for(lambda: drv.health.count >= 3, 2.0)
+        slave.power_cycle()
+        assert wait_for(lambda: drv.inits == 2, 2.0)
+        assert drv.exceptions.get(32, 0) >= 1
+        assert "exception 32" in drv.health.detail
+        c = drv.health.count
+        assert wait_for(lambda: drv.health.count >= c + 3, 2.0)  # polling resumed
+    finally:
+        drv.close()
+        slave.close()
+        dev.close()
+
+
+def test_keller_stat_error_bit_rejects_sample_and_silent_slave_goes_stale(tmp_path):
+    dev = PtyDevice(tmp_path / "depth")
+    slave = KellerSlave(dev, p1_bar=lambda: 1.2, stat=0b10)  # P1 error bit
+    drv = KellerDepthDriver(str(tmp_path / "depth"), poll_hz=20.0, stale_s=0.3, reply_timeout_s=0.05)
+    try:
+        assert wait_for(lambda: drv.health.decode_errors >= 3, 2.0)
+        assert drv.health.count == 0 and "P1 error bit" in drv.health.detail
+        slave.stat = 0
+        assert wait_for(lambda: drv.health.count >= 3, 2.0)
+        slave.close()  # the transmitter stops answering; the line stays up
+        time.sleep(0.5)
+        h = drv.health_at(time.monotonic())
+        assert h.stale and h.connected and drv.timeouts >= 3
+        assert "no reply" in h.detail
+    finally:
+        drv.close()
+        slave.close()
+        dev.close()
+
+
+def test_keller_wrong_address_gets_no_reply_and_times_out(tmp_path):
+    dev = PtyDevice(tmp_path / "depth")
+    slave = KellerSlave(dev, p1_bar=lambda: 1.2, address=3)
+    drv = KellerDepthDriver(str(tmp_path / "depth"), address=1, poll_hz=20.0, reply_timeout_s=0.05)
+    try:
+        assert wait_for(lambda: drv.timeouts >= 3, 2.0)
+        assert not drv.initialised and drv.health.count == 0 and slave.ignored >= 3
+    finally:
+        drv.close()
+        slave.close()
+        dev.close()
+
+
+def test_keller_pty_unplugged_and_replugged_resumes_with_f48(tmp_path):
+    dev = PtyDevice(tmp_path / "depth")
+    slave = KellerSlave(dev, p1_bar=lambda: 1.1)
+    drv = KellerDepthDriver(str(tmp_path / "depth"), poll_hz=20.0)
+    try:
+        assert wait_for(lambda: drv.health.count >= 3, 2.0)
+        dev.unplug()
+        slave.power_cycle()
+        assert wait_for(lambda: not drv.health_at(time.monotonic()).connected, 1.0)
+        time.sleep(0.2)
+        dev.replug()
+        assert wait_for(lambda: drv.inits == 2, 3.0)
+        c = drv.health.count
+        assert wait_for(lambda: drv.health.count >= c + 3, 2.0)
+    finally:
+        drv.close()
+        slave.close()
+        dev.close()
