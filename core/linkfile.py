@@ -1,0 +1,295 @@
+"""The hardware link file: which device is on which port, in which format (TOML).
+
+One table per device; every table but ``[autopilot]`` is optional (a missing device is not
+polled and reports no health)::
+
+    [dvl]        format = "pd0" | "pd6", port, baud, mounting_deg, stale_s
+    [gyro]       port, baud, sign (+1 | -1), stale_s
+    [depth]      port, baud, address, echo, rho, p_atm_bar, poll_hz, tob1_every, stale_s
+    [sonar]      kind = "oculus" | "glf"; oculus: host, port, range_m, rate (Hz: 2, 5, 10, 15, 40),
+                 latency_s, gain_pct, master_mode; glf: path, loop; both: stale_s
+    [autopilot]  url, sysid, compid, target_system, target_component, X_full, Y_full, Z_full,
+                 N_full, signing_key_file, manual_hz, ack_timeout_s, rho, p_atm_bar
+
+Angles at this edge are degrees (``_deg``), everything else SI. Relative paths
+(``signing_key_file``, the GLF ``path``) are taken from the link file's folder. Errors name
+the file, the table and the key: ``link.toml: [dvl] baud: expected an integer, got 'fast'``.
+See README "Hardware link file" for a complete example.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+import typing
+from dataclasses import dataclass
+from pathlib import Path
+
+
+class LinkFileError(ValueError):
+    """A link file that cannot be used; the message names file, table and key."""
+
+
+@dataclass(frozen=True, slots=True)
+class DvlConfig:
+    port: str
+    format: str = "pd0"
+    baud: int = 115200
+    mounting_deg: float = 0.0
+    stale_s: float = 1.0
+
+    def check(self) -> None:
+        _choice("format", self.format, ("pd0", "pd6"))
+        _positive("baud", self.baud)
+        _finite("mounting_deg", self.mounting_deg)
+        _positive("stale_s", self.stale_s)
+
+
+@dataclass(frozen=True, slots=True)
+class GyroConfig:
+    port: str
+    baud: int = 38400
+    sign: float = 1.0
+    stale_s: float = 0.1
+
+    def check(self) -> None:
+        _positive("baud", self.baud)
+        if self.sign not in (1.0, -1.0):
+            raise ValueError(f"sign: must be +1 or -1, got {self.sign!r}")
+        _positive("stale_s", self.stale_s)
+
+
+@dataclass(frozen=True, slots=True)
+class DepthConfig:
+    port: str
+    baud: int = 9600
+    address: int = 1
+    echo: bool = False
+    rho: float = 998.0
+    p_atm_bar: float = 1.01325
+    poll_hz: float = 10.0
+    tob1_every: int = 10
+    stale_s: float = 0.5
+
+    def check(self) -> None:
+        _positive("baud", self.baud)
+        if not 0 <= self.address <= 255:
+            raise ValueError(f"address: must be 0-255 (250 transparent), got {self.address}")
+        if not 900.0 <= self.rho <= 1100.0:
+            raise ValueError(f"rho: water density must be 900-1100 kg/m^3, got {self.rho}")
+        if not 0.5 <= self.p_atm_bar <= 1.2:
+            raise ValueError(f"p_atm_bar: surface pressure must be 0.5-1.2 bar, got {self.p_atm_bar}")
+        if not 0 < self.poll_hz <= 50:
+            raise ValueError(f"poll_hz: must be in (0, 50] Hz, got {self.poll_hz}")
+        if self.tob1_every < 0:
+            raise ValueError(f"tob1_every: must be >= 0, got {self.tob1_every}")
+        _positive("stale_s", self.stale_s)
+
+
+#: Oculus SimpleFire pingRate codes by rate in Hz (PROTOCOLS.md §4.2).
+OCULUS_PING_RATE = {10.0: 0, 15.0: 1, 40.0: 2, 5.0: 3, 2.0: 4}
+
+
+@dataclass(frozen=True, slots=True)
+class SonarConfig:
+    kind: str
+    host: str = "127.0.0.1"
+    port: int = 52100
+    range_m: float = 8.0
+    rate: float = 2.0
+    latency_s: float = 0.0
+    gain_pct: float = 50.0
+    master_mode: int = 1
+    path: str = ""
+    loop: bool = False
+    stale_s: float = 2.0
+
+    def check(self) -> None:
+        _choice("kind", self.kind, ("oculus", "glf"))
+        if self.kind == "oculus":
+            if not 1 <= self.port <= 65535:
+                raise ValueError(f"port: must be a TCP port 1-65535, got {self.port}")
+            if not 0.1 <= self.range_m <= 120.0:
+                raise ValueError(f"range_m: must be 0.1-120 m, got {self.range_m}")
+            if float(self.rate) not in OCULUS_PING_RATE:
+                raise ValueError(f"rate: Oculus ping rate must be one of 2, 5, 10, 15, 40 Hz, got {self.rate}")
+            if self.master_mode not in (1, 2):
+                raise ValueError(f"master_mode: 1 (LF wide) or 2 (HF narrow), got {self.master_mode}")
+            if not 0 <= self.gain_pct <= 100:
+                raise ValueError(f"gain_pct: must be 0-100, got {self.gain_pct}")
+        elif not self.path:
+            raise ValueError("path: missing (required for kind = \"glf\")")
+        if not 0 <= self.latency_s <= 2.0:
+            raise ValueError(f"latency_s: must be 0-2 s, got {self.latency_s}")
+        _positive("stale_s", self.stale_s)
+
+
+@dataclass(frozen=True, slots=True)
+class AutopilotConfig:
+    url: str
+    sysid: int = 255
+    compid: int = 190
+    target_system: int = 1
+    target_component: int = 1
+    X_full: float = 40.0
+    Y_full: float = 20.0
+    Z_full: float = 40.0
+    N_full: float = 8.0
+    signing_key_file: str = ""
+    manual_hz: float = 10.0
+    ack_timeout_s: float = 1.5
+    rho: float = 998.0
+    p_atm_bar: float = 1.01325
+
+    def check(self) -> None:
+        for k in ("sysid", "compid", "target_system", "target_component"):
+            v = getattr(self, k)
+            if not 1 <= v <= 255:
+                raise ValueError(f"{k}: must be 1-255, got {v}")
+        for k in ("X_full", "Y_full", "Z_full", "N_full"):
+            _positive(k, getattr(self, k))
+        if self.manual_hz < 10:
+            raise ValueError(f"manual_hz: must be >= 10 Hz, got {self.manual_hz}")
+        _positive("ack_timeout_s", self.ack_timeout_s)
+        if ":" not in self.url:
+            raise ValueError(f"url: expected a pymavlink connection string like "
+                             f"'udpin:127.0.0.1:14550', got {self.url!r}")
+
+
+TABLES = {"dvl": DvlConfig, "gyro": GyroConfig, "depth": DepthConfig, "sonar": SonarConfig,
+          "autopilot": AutopilotConfig}
+
+
+@dataclass(frozen=True, slots=True)
+class LinkFile:
+    """A validated link file. ``path`` is where it was read from (None if built in code)."""
+
+    autopilot: AutopilotConfig
+    dvl: DvlConfig | None = None
+    gyro: GyroConfig | None = None
+    depth: DepthConfig | None = None
+    sonar: SonarConfig | None = None
+    path: Path | None = None
+
+    def devices(self) -> list[str]:
+        return [k for k in TABLES if getattr(self, k) is not None]
+
+
+def _choice(key, v, options):
+    if v not in options:
+        raise ValueError(f"{key}: must be one of {', '.join(repr(o) for o in options)}, got {v!r}")
+
+
+def _positive(key, v):
+    if not (math.isfinite(v) and v > 0):
+        raise ValueError(f"{key}: must be > 0, got {v!r}")
+
+
+def _finite(key, v):
+    if not math.isfinite(v):
+        raise ValueError(f"{key}: must be finite, got {v!r}")
+
+
+_TYPE_NAMES = {str: "a string", int: "an integer", float: "a number", bool: "true or false"}
+
+
+def _coerce(key: str, value, typ):
+    if typ is bool:
+        if isinstance(value, bool):
+            return value
+    elif typ is int:
+        if isinstance(value, int) and not isinstance(value, bool):
+            return value
+    elif typ is float:
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            return float(value)
+    elif typ is str:
+        if isinstance(value, str):
+            return value
+    raise ValueError(f"{key}: expected {_TYPE_NAMES[typ]}, got {value!r}")
+
+
+def _build(cls, table: str, data, where: str):
+    if not isinstance(data, dict):
+        raise LinkFileError(f"{where}: [{table}] must be a table, got {data!r}")
+    hints = typing.get_type_hints(cls)
+    names = [f.name for f in dataclasses.fields(cls)]
+    kw = {}
+    try:
+        for k in data:
+            if k not in names:
+                raise ValueError(f"unknown key {k!r} (expected one of: {', '.join(names)})")
+        for f in dataclasses.fields(cls):
+            if f.name in data:
+                kw[f.name] = _coerce(f.name, data[f.name], hints[f.name])
+            elif f.default is dataclasses.MISSING:
+                raise ValueError(f"{f.name}: missing (required)")
+        cfg = cls(**kw)
+        cfg.check()
+    except ValueError as e:
+        raise LinkFileError(f"{where}: [{table}] {e}") from None
+    return cfg
+
+
+def parse_linkfile(text: str, where: str = "<link file>", base: Path | None = None) -> LinkFile:
+    """Parse and validate link-file text. Relative paths are resolved against ``base``."""
+    try:
+        doc = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise LinkFileError(f"{where}: not valid TOML: {e}") from None
+    for k in doc:
+        if k not in TABLES:
+            raise LinkFileError(f"{where}: unknown table [{k}] (expected: {', '.join(TABLES)})")
+    if "autopilot" not in doc:
+        raise LinkFileError(f"{where}: [autopilot] table missing (required: thrusters and arming)")
+    cfgs = {k: _build(cls, k, doc[k], where) for k, cls in TABLES.items() if k in doc}
+    base = base or Path(".")
+    ap = cfgs["autopilot"]
+    if ap.signing_key_file:
+        key = (base / ap.signing_key_file).resolve()
+        if not key.is_file():
+            raise LinkFileError(f"{where}: [autopilot] signing_key_file: {key} does not exist")
+        if key.stat().st_size != 32:
+            raise LinkFileError(f"{where}: [autopilot] signing_key_file: {key} holds "
+                                f"{key.stat().st_size} bytes, a MAVLink 2 key is 32")
+        cfgs["autopilot"] = dataclasses.replace(ap, signing_key_file=str(key))
+    son = cfgs.get("sonar")
+    if son is not None and son.kind == "glf":
+        p = (base / son.path).resolve()
+        if not p.is_file():
+            raise LinkFileError(f"{where}: [sonar] path: {p} does not exist")
+        cfgs["sonar"] = dataclasses.replace(son, path=str(p))
+    return LinkFile(**cfgs)
+
+
+def load_linkfile(path: str | Path) -> LinkFile:
+    """Read, parse and validate a link file (errors name the file, table and key)."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as e:
+        raise LinkFileError(f"{path}: cannot read link file: {e.strerror}") from None
+    lf = parse_linkfile(text, where=str(path), base=path.parent)
+    return dataclasses.replace(lf, path=path)
+
+
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, float)):
+        return repr(v)
+    s = str(v).replace("\\", "\\\\").replace('"', '\\"')
+    return f'"{s}"'
+
+
+def dump_linkfile(lf: LinkFile) -> str:
+    """TOML text for a link file (every key written, defaults included); parse_linkfile inverts it."""
+    out = ["# sonarservo hardware link file (see README, 'Hardware link file')"]
+    for table in TABLES:
+        cfg = getattr(lf, table)
+        if cfg is None:
+            continue
+        out.append(f"\n[{table}]")
+        for f in dataclasses.fields(cfg):
+            out.append(f"{f.name} = {_toml_value(getattr(cfg, f.name))}")
+    return "\n".join(out) + "\n"
