@@ -1,0 +1,334 @@
+"""Scenarios: a TOML description of one closed-loop wall-following run, and how to build it.
+
+Every table and key is optional; the defaults below are used for anything left out. Unknown
+tables or keys, and bad values, raise :class:`ScenarioError` naming the file, table and key.
+
+```toml
+[run]       duration_s = 120.0   # simulated seconds, (0, 36000]
+            seed = 1             # default seed (the runner's --seed overrides), >= 0
+            settle_s = 40.0      # metrics are taken from this time on, [0, duration_s)
+[setpoint]  x_d = 2.5            # m, sonar-to-wall distance
+            psi_d_deg = 0.0      # deg, wall-relative yaw
+            z_d = 0.75           # m, depth of CO
+            ydot_d = 0.025       # m/s along the wall
+[gains]     kx = 0.7  kz = 0.5  kpsi = 0.35  ku = 0.5  kv = 0.2  kw = 0.5  kr = 0.5
+[initial]   x = 4.0              # m, sonar-to-wall distance at t = 0
+            psi_deg = 25.0       # deg, wall-relative yaw at t = 0
+            z = 0.2              # m, depth of CO at t = 0
+[model]     error = 0.2          # relative error of every term of the controller's model, [0, 0.9]
+[waves]     height_m = 0.15  period_s = 1.5  direction_deg = 0.0   # regular Airy; absent = calm
+[current]   speed_mps = 0.0  direction_deg = 0.0                   # NED, towards
+[sonar]     rate_hz = 2.0  range_m = 8.0  bin_m = 0.02
+[vehicle]   # any key of the reference parameter set (sim.params.DEFAULT_PARAMS); the TRUE
+            # vehicle only -- the controller's nominal model stays the reference set (+ error)
+[[schedule]] t_s = 60.0  x_d = 3.0   # timed changes of setpoint/gain keys
+```
+
+The world is a straight wall facing north (normal 0 deg) through the origin, 30 m long, in a
+4 m deep tank; the vehicle starts 3 m to the port end of the wall's centre, so at the paper's
+start (4 m away, 25 deg off) the wall fills part of the 120 deg fan.
+"""
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from core.control import GAIN_BOUNDS, SETPOINT_BOUNDS, Gains, NominalModel, Setpoint, _bounded
+
+LEVER_X = 0.35
+WALL_HALF_LENGTH_M = 15.0
+START_ALONG_WALL_M = -3.0
+FLOOR_DEPTH_M = 4.0
+
+
+class ScenarioError(ValueError):
+    """A scenario file is wrong; the message names file, table and key."""
+
+
+PAPER_CALM = """\
+# Paper section III-A: no disturbances.
+[run]
+duration_s = 120.0
+seed = 1
+settle_s = 40.0
+
+[setpoint]
+x_d = 2.5
+psi_d_deg = 0.0
+z_d = 0.75
+ydot_d = 0.025
+
+[gains]
+kx = 0.7
+kz = 0.5
+kpsi = 0.35
+ku = 0.5
+kv = 0.2
+kw = 0.5
+kr = 0.5
+
+[initial]
+x = 4.0
+psi_deg = 25.0
+z = 0.2
+
+[model]
+error = 0.2
+
+[sonar]
+rate_hz = 2.0
+"""
+
+PAPER_WAVES = PAPER_CALM.replace("# Paper section III-A: no disturbances.",
+                                 "# Paper section III-B: medium-height waves.") + """
+[waves]
+height_m = 0.15
+period_s = 1.5
+direction_deg = 0.0
+"""
+
+BUILTINS = {"paper-calm": PAPER_CALM, "paper-waves": PAPER_WAVES}
+
+
+@dataclass(frozen=True, slots=True)
+class ScheduleItem:
+    """A timed change: at ``t_s`` apply ``values`` (setpoint/gain keys, operator units)."""
+
+    t_s: float
+    values: dict
+
+
+@dataclass(frozen=True, slots=True)
+class Scenario:
+    """A parsed, validated scenario (see the module docstring for meanings and units)."""
+
+    name: str
+    source: str
+    duration_s: float = 120.0
+    seed: int = 1
+    settle_s: float = 40.0
+    setpoint: Setpoint = field(default_factory=Setpoint)
+    gains: Gains = field(default_factory=Gains)
+    x0: float = 4.0
+    psi0_deg: float = 25.0
+    z0: float = 0.2
+    model_error: float = 0.2
+    waves: dict | None = None
+    current: dict | None = None
+    sonar: dict = field(default_factory=lambda: {"rate_hz": 2.0, "range_m": 8.0, "bin_m": 0.02})
+    vehicle: dict = field(default_factory=dict)
+    schedule: tuple[ScheduleItem, ...] = ()
+
+
+_TABLES = {
+    "run": {"duration_s", "seed", "settle_s"},
+    "setpoint": set(SETPOINT_BOUNDS),
+    "gains": set(GAIN_BOUNDS),
+    "initial": {"x", "psi_deg", "z"},
+    "model": {"error"},
+    "waves": {"height_m", "period_s", "direction_deg"},
+    "current": {"speed_mps", "direction_deg"},
+    "sonar": {"rate_hz", "range_m", "bin_m"},
+    "vehicle": None,  # checked against sim.params
+    "schedule": None,
+}
+
+
+def _err(src: str, table: str, key: str | None, msg: str) -> ScenarioError:
+    where = f"[{table}]" + (f" {key}" if key else "")
+    return ScenarioError(f"{src}: {where}: {msg}")
+
+
+def _num(src: str, table: str, key: str, v: Any, lo: float, hi: float, lo_open: bool = False,
+         unit: str = "") -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise _err(src, table, key, f"{v!r} is not a number")
+    try:
+        return _bounded(key, v, lo, hi, lo_open, unit)
+    except ValueError as exc:
+        raise _err(src, table, key, str(exc).split(": ", 1)[1]) from None
+
+
+def parse_scenario(text: str, name: str, source: str) -> Scenario:
+    """Parse and validate scenario TOML text (``source`` names it in errors)."""
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{source}: not valid TOML: {exc}") from None
+    for table, body in data.items():
+        if table not in _TABLES:
+            raise _err(source, table, None, f"unknown table; known: {', '.join(sorted(_TABLES))}")
+        if table == "schedule":
+            if not isinstance(body, list):
+                raise _err(source, table, None, "must be an array of tables ([[schedule]])")
+            continue
+        if not isinstance(body, dict):
+            raise _err(source, table, None, "must be a table")
+        keys = _TABLES[table]
+        if keys is not None:
+            for k in body:
+                if k not in keys:
+                    raise _err(source, table, k, f"unknown key; known: {', '.join(sorted(keys))}")
+    kw: dict[str, Any] = {}
+    run = data.get("run", {})
+    dur = _num(source, "run", "duration_s", run.get("duration_s", 120.0), 0.0, 36000.0, True, "s")
+    kw["duration_s"] = dur
+    seed = run.get("seed", 1)
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise _err(source, "run", "seed", f"{seed!r} is not a non-negative integer")
+    kw["seed"] = seed
+    settle = _num(source, "run", "settle_s", run.get("settle_s", min(40.0, dur / 3.0)), 0.0, dur, unit="s")
+    if settle >= dur:
+        raise _err(source, "run", "settle_s", f"{settle:g} s must be less than duration_s {dur:g} s")
+    kw["settle_s"] = settle
+
+    sp = Setpoint()
+    for k, v in data.get("setpoint", {}).items():
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            raise _err(source, "setpoint", k, f"{v!r} is not a number")
+        try:
+            sp = sp.with_key(k, v)
+        except ValueError as exc:
+            raise _err(source, "setpoint", k, str(exc).split(": ", 1)[1]) from None
+    kw["setpoint"] = sp
+    g = Gains()
+    for k, v in data.get("gains", {}).items():
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            raise _err(source, "gains", k, f"{v!r} is not a number")
+        try:
+            g = g.replace(**{k: v})
+        except ValueError as exc:
+            raise _err(source, "gains", k, str(exc).split(": ", 1)[1]) from None
+    kw["gains"] = g
+
+    ini = data.get("initial", {})
+    kw["x0"] = _num(source, "initial", "x", ini.get("x", 4.0), 0.3, 50.0, unit="m")
+    kw["psi0_deg"] = _num(source, "initial", "psi_deg", ini.get("psi_deg", 25.0), -80.0, 80.0, unit="deg")
+    kw["z0"] = _num(source, "initial", "z", ini.get("z", 0.2), 0.0, FLOOR_DEPTH_M - 0.3, unit="m")
+    kw["model_error"] = _num(source, "model", "error", data.get("model", {}).get("error", 0.2), 0.0, 0.9)
+
+    if "waves" in data:
+        w = data["waves"]
+        kw["waves"] = {
+            "height_m": _num(source, "waves", "height_m", w.get("height_m", 0.15), 0.0, 1.0, True, "m"),
+            "period_s": _num(source, "waves", "period_s", w.get("period_s", 1.5), 0.3, 30.0, unit="s"),
+            "direction_deg": _num(source, "waves", "direction_deg", w.get("direction_deg", 0.0), -360.0, 360.0, unit="deg"),
+        }
+    if "current" in data:
+        c = data["current"]
+        kw["current"] = {
+            "speed_mps": _num(source, "current", "speed_mps", c.get("speed_mps", 0.0), 0.0, 2.0, unit="m/s"),
+            "direction_deg": _num(source, "current", "direction_deg", c.get("direction_deg", 0.0), -360.0, 360.0, unit="deg"),
+        }
+    s = data.get("sonar", {})
+    kw["sonar"] = {
+        "rate_hz": _num(source, "sonar", "rate_hz", s.get("rate_hz", 2.0), 0.1, 30.0, unit="Hz"),
+        "range_m": _num(source, "sonar", "range_m", s.get("range_m", 8.0), 1.0, 120.0, unit="m"),
+        "bin_m": _num(source, "sonar", "bin_m", s.get("bin_m", 0.02), 0.001, 0.5, unit="m"),
+    }
+    if "vehicle" in data:
+        from sim.params import make_params
+        try:
+            make_params(dict(data["vehicle"]))
+        except ValueError as exc:
+            raise _err(source, "vehicle", None, str(exc)) from None
+        kw["vehicle"] = dict(data["vehicle"])
+    items = []
+    for i, item in enumerate(data.get("schedule", [])):
+        tbl = f"schedule #{i + 1}"
+        if not isinstance(item, dict):
+            raise _err(source, tbl, None, "must be a table")
+        if "t_s" not in item:
+            raise _err(source, tbl, "t_s", "missing (time of the change, s)")
+        t_s = _num(source, tbl, "t_s", item["t_s"], 0.0, dur, unit="s")
+        vals = {k: v for k, v in item.items() if k != "t_s"}
+        if not vals:
+            raise _err(source, tbl, None, "changes nothing (give setpoint or gain keys)")
+        sp2, g2 = sp, g
+        for k, v in vals.items():
+            if isinstance(v, bool) or not isinstance(v, (int, float)):
+                raise _err(source, tbl, k, f"{v!r} is not a number")
+            try:
+                if k in SETPOINT_BOUNDS:
+                    sp2 = sp2.with_key(k, v)
+                elif k in GAIN_BOUNDS:
+                    g2 = g2.replace(**{k: v})
+                else:
+                    known = ", ".join(list(SETPOINT_BOUNDS) + list(GAIN_BOUNDS))
+                    raise ValueError(f"{k}: unknown key; known: t_s, {known}")
+            except ValueError as exc:
+                raise _err(source, tbl, k, str(exc).split(": ", 1)[1]) from None
+        items.append(ScheduleItem(t_s, vals))
+    kw["schedule"] = tuple(sorted(items, key=lambda it: it.t_s))
+    return Scenario(name=name, source=source, **kw)
+
+
+def load_scenario(name_or_path: str | Path) -> Scenario:
+    """A built-in scenario by name (``paper-calm``, ``paper-waves``) or a TOML file."""
+    key = str(name_or_path)
+    if key in BUILTINS:
+        return parse_scenario(BUILTINS[key], key, f"built-in {key}")
+    p = Path(key)
+    if not p.is_file():
+        raise ScenarioError(f"{key}: no such scenario file (built-ins: {', '.join(BUILTINS)})")
+    try:
+        text = p.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ScenarioError(f"{key}: cannot read: {exc}") from None
+    return parse_scenario(text, p.stem, str(p))
+
+
+def scenario_wall():
+    """The scenario world's wall: normal north through the origin, 30 m long."""
+    from sim.world import Wall
+    return Wall((0.0, 0.0), 0.0, WALL_HALF_LENGTH_M)
+
+
+def initial_pose(sc: Scenario) -> np.ndarray:
+    """NED pose of CO (6,) such that the sonar is ``sc.x0`` from the wall at ``psi0``."""
+    psi = math.radians(sc.psi0_deg)
+    # wall: normal north through the origin; the water side is x < 0
+    n = -sc.x0 - LEVER_X * math.cos(psi)
+    e = START_ALONG_WALL_M - LEVER_X * math.sin(psi)
+    return np.array([n, e, sc.z0, 0.0, 0.0, psi])
+
+
+def build(sc: Scenario, seed: int | None = None):
+    """Build the simulated run.
+
+    Returns
+    -------
+    (Simulator, SimLink, EngineConfig)
+        Randomness: ``SeedSequence(seed)`` spawns two children, the first for the nominal
+        model's error signs, the second seeds the simulator (sensors, sonar, waves).
+    """
+    from core.engine import EngineConfig
+    from sim.link import SimLink
+    from sim.params import make_params
+    from sim.simulator import Simulator
+    from sim.world import Current, World
+
+    seed = sc.seed if seed is None else int(seed)
+    ss_model, ss_sim = np.random.SeedSequence(seed).spawn(2)
+    params = make_params(sc.vehicle)
+    waves = None
+    if sc.waves is not None:
+        from sim.waves import RegularWave
+        waves = RegularWave(sc.waves["height_m"], sc.waves["period_s"], sc.waves["direction_deg"])
+    current = Current(sc.current["speed_mps"], sc.current["direction_deg"]) if sc.current else Current()
+    world = World((scenario_wall(),), FLOOR_DEPTH_M, current, waves)
+    sim_seed = int(ss_sim.generate_state(1)[0])
+    sonar_cfg = {"rate_hz": sc.sonar["rate_hz"], "range_m": sc.sonar["range_m"], "bin_m": sc.sonar["bin_m"]}
+    simulator = Simulator(params, world, initial_pose(sc), np.zeros(6), sim_seed,
+                          sonar_config=sonar_cfg)
+    link = SimLink(simulator)
+    nominal = NominalModel.from_params(make_params())  # the controller knows the reference set only
+    if sc.model_error > 0:
+        nominal = nominal.perturbed(sc.model_error, np.random.default_rng(ss_model))
+    cfg = EngineConfig(setpoint=sc.setpoint, gains=sc.gains, model=nominal)
+    return simulator, link, cfg

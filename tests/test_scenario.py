@@ -1,0 +1,82 @@
+"""Scenario TOML: built-ins, defaults, errors naming file/table/key, schedules, build."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from sim.scenario import ScenarioError, initial_pose, load_scenario, parse_scenario, scenario_wall
+
+
+def test_builtin_paper_calm_has_the_papers_figures():
+    sc = load_scenario("paper-calm")
+    assert (sc.setpoint.x_d, sc.setpoint.psi_d, sc.setpoint.z_d, sc.setpoint.ydot_d) == (2.5, 0.0, 0.75, 0.025)
+    assert sc.gains.as_dict() == {"kx": 0.7, "kz": 0.5, "kpsi": 0.35, "ku": 0.5, "kv": 0.2, "kw": 0.5, "kr": 0.5}
+    assert (sc.x0, sc.psi0_deg, sc.z0, sc.model_error) == (4.0, 25.0, 0.2, 0.2)
+    assert sc.sonar["rate_hz"] == 2.0
+    assert sc.waves is None
+
+
+def test_builtin_paper_waves_adds_the_medium_waves():
+    sc = load_scenario("paper-waves")
+    assert sc.waves == {"height_m": 0.15, "period_s": 1.5, "direction_deg": 0.0}
+    assert sc.setpoint == load_scenario("paper-calm").setpoint
+
+
+def test_empty_file_takes_documented_defaults(tmp_path):
+    p = tmp_path / "empty.toml"
+    p.write_text("")
+    sc = load_scenario(p)
+    assert sc.name == "empty"
+    assert (sc.duration_s, sc.seed, sc.settle_s) == (120.0, 1, 40.0)
+    assert sc.setpoint.x_d == 2.5 and sc.gains.kx == 0.7 and sc.model_error == 0.2
+    assert sc.sonar == {"rate_hz": 2.0, "range_m": 8.0, "bin_m": 0.02}
+    assert sc.current is None and sc.schedule == ()
+
+
+@pytest.mark.parametrize("text,needle", [
+    ("[wavez]\nheight_m = 0.1\n", "[wavez]: unknown table"),
+    ("[waves]\nheigth_m = 0.1\n", "[waves] heigth_m: unknown key"),
+    ("[setpoint]\nx_d = \"abc\"\n", "[setpoint] x_d: 'abc' is not a number"),
+    ("[setpoint]\npsi_d_deg = 70\n", "[setpoint] psi_d_deg: 70 is out of bounds [-45, 45] deg"),
+    ("[gains]\nkx = -1\n", "[gains] kx: -1 is out of bounds (0, 5]"),
+    ("[run]\nduration_s = 10\nsettle_s = 20\n", "[run] settle_s"),
+    ("[run]\nseed = -3\n", "[run] seed: -3 is not a non-negative integer"),
+    ("[vehicle]\nmass = 40\n", "[vehicle]: unknown vehicle parameter(s): mass"),
+    ("[[schedule]]\nx_d = 3.0\n", "[schedule #1] t_s: missing"),
+    ("[[schedule]]\nt_s = 5\nfoo = 1\n", "[schedule #1] foo: unknown key"),
+    ("[[schedule]]\nt_s = 5\nx_d = 0.1\n", "[schedule #1] x_d: 0.1 is out of bounds"),
+    ("[run\n", "not valid TOML"),
+])
+def test_bad_scenarios_name_file_table_and_key(tmp_path, text, needle):
+    p = tmp_path / "bad.toml"
+    p.write_text(text)
+    with pytest.raises(ScenarioError) as ei:
+        load_scenario(p)
+    msg = str(ei.value)
+    assert str(p) in msg
+    assert needle in msg
+
+
+def test_missing_file_lists_the_builtins():
+    with pytest.raises(ScenarioError, match="no such scenario file.*paper-calm, paper-waves"):
+        load_scenario("/nonexistent/x.toml")
+
+
+def test_schedule_sorted_and_validated():
+    sc = parse_scenario("[run]\nduration_s = 100\n[[schedule]]\nt_s = 60\nx_d = 3.0\nkx = 0.9\n"
+                        "[[schedule]]\nt_s = 20\npsi_d_deg = 10\n", "s", "inline")
+    assert [it.t_s for it in sc.schedule] == [20.0, 60.0]
+    assert sc.schedule[1].values == {"x_d": 3.0, "kx": 0.9}
+
+
+def test_initial_pose_puts_the_sonar_at_the_requested_distance_and_yaw():
+    sc = load_scenario("paper-calm")
+    eta = initial_pose(sc)
+    wall = scenario_wall()
+    psi = eta[5]
+    sonar = eta[:2] + 0.35 * np.array([math.cos(psi), math.sin(psi)])
+    assert wall.distance(sonar) == pytest.approx(4.0, abs=1e-12)
+    assert math.degrees(wall.relative_yaw(psi)) == pytest.approx(25.0, abs=1e-12)
+    assert eta[2] == 0.2
