@@ -276,3 +276,113 @@ def test_keller_pty_unplugged_and_replugged_resumes_with_f48(tmp_path):
         drv.close()
         slave.close()
         dev.close()
+
+
+# ------------------------------------------------------------------------------- Oculus sonar
+import socket  # noqa: E402
+import threading  # noqa: E402
+
+from core.drivers.sonar import OculusClient  # noqa: E402
+from core.messages import SonarFrame  # noqa: E402
+from core.protocols.oculus import decode_simple_fire  # noqa: E402
+from sim.virtual import OculusServer  # noqa: E402
+
+
+def synthetic_frame(t=0.0, n_bins=400, n_beams=256, range_start=0.3, bin_m=0.02):
+    img = np.zeros((n_bins, n_beams), np.uint8)
+    img[100:103] = 200  # a wall at range_start + 100 bins
+    return SonarFrame(t=t, image=img, bearings=np.radians(np.linspace(-60, 60, n_beams)),
+                      range_start=range_start, bin_m=bin_m)
+
+
+def test_oculus_client_fires_then_decodes_real_capture_split_with_garbage(shared):
+    raw = (shared / "data" / "sonar" / "three_pings_8bit.raw").read_bytes()
+    srv = socket.socket()
+    srv.bind(("127.0.0.1", 0))
+    srv.listen(1)
+    port = srv.getsockname()[1]
+    got = {}
+
+    def serve():
+        c, _ = srv.accept()
+        got["fire"] = c.recv(53, socket.MSG_WAITALL)
+        rng = np.random.default_rng(3)
+        cuts = np.sort(rng.choice(np.arange(1, len(raw)), 40, replace=False))
+        pieces = [raw[a:b] for a, b in zip(np.r_[0, cuts], np.r_[cuts, len(raw)])]
+        got["t_sent"] = []
+        for i, p in enumerate(pieces):
+            c.sendall(p)
+            if i == 20:
+                c.sendall(b"\x53\x4f\x00garbage")  # a false sync between messages' bytes
+            time.sleep(0.002)
+        got["t_sent"] = time.monotonic()
+        time.sleep(0.5)
+        c.close()
+
+    th = threading.Thread(target=serve, daemon=True)
+    th.start()
+    cli = OculusClient("127.0.0.1", port, range_m=8.0, rate=2.0, latency_s=0.25)
+    try:
+        assert wait_for(lambda: cli.frames >= 2, 3.0)
+        fire = decode_simple_fire(got["fire"])
+        assert fire.range == 8.0 and fire.ping_rate == 4 and fire.flags & 0x01
+        th.join(2.0)
+        frames = cli.drain()
+        # the garbage lands inside a message for some split points: at least 2 of 3 survive
+        assert len(frames) >= 2
+        f = frames[-1]
+        assert (f.n_bins, f.n_beams) == (703, 256) and f.source == "oculus"
+        assert f.bin_m == pytest.approx(0.002842, abs=2e-6)
+        assert np.degrees(f.bearings[0]) == pytest.approx(-30.0, abs=0.01)
+        assert f.t <= got["t_sent"] - 0.25 + 0.05  # stamped arrival minus the latency
+    finally:
+        cli.close()
+        srv.close()
+
+
+def test_oculus_client_against_virtual_head_honours_range_and_rate_and_reconnects():
+    head = OculusServer()
+    cli = OculusClient("127.0.0.1", head.port, range_m=4.0, rate=5.0, latency_s=0.1)
+    try:
+        assert wait_for(lambda: head.fires >= 1, 3.0)
+        assert head.range_m == 4.0 and head.rate_hz == 5.0
+        t_end = time.monotonic() + 1.5
+        while time.monotonic() < t_end:  # the simulator renders at 20 Hz; the head decimates
+            head.serve(synthetic_frame())
+            time.sleep(0.05)
+        time.sleep(0.1)
+        frames = cli.drain()
+        assert 6 <= len(frames) <= 9, len(frames)  # 5 Hz over 1.5 s
+        f = frames[-1]
+        assert f.n_bins == 200 and f.bin_m == pytest.approx(0.02)  # 4 m / 2 cm
+        assert np.all(f.image[:15] == 0)  # 0.3 m near-range offset zero-filled
+        assert np.all(f.image[115:118] == 200)  # wall bins moved by 15 rows, range kept
+        head.disconnect_all()
+        assert wait_for(lambda: cli.connects == 2, 3.0)
+        assert wait_for(lambda: head.fires >= 2, 2.0)
+        n = cli.frames
+        for _ in range(4):
+            head.serve(synthetic_frame())
+            time.sleep(0.21)
+        assert wait_for(lambda: cli.frames >= n + 3, 1.0)
+        h = cli.health_at(time.monotonic())
+        assert h.connected and not h.stale
+    finally:
+        cli.close()
+        head.close()
+
+
+def test_oculus_client_unreachable_reports_disconnected_and_rejects_bad_rate():
+    s = socket.socket()
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    cli = OculusClient("127.0.0.1", port)
+    try:
+        time.sleep(0.3)
+        h = cli.health_at(time.monotonic())
+        assert not h.connected and "cannot connect" in h.detail and h.age_s == float("inf")
+    finally:
+        cli.close()
+    with pytest.raises(ValueError, match="rate must be one of 2, 5, 10, 15, 40 Hz, got 3"):
+        OculusClient("127.0.0.1", 1, rate=3)

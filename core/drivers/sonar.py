@@ -1,0 +1,201 @@
+"""Imaging sonar sources: the Oculus M-series TCP client, and GLF log replay.
+
+Oculus (PROTOCOLS.md §4.2): connect to ``host:port`` (52100), send SimpleFire with the
+configured range (m), ping rate, gain and master mode, then read the byte stream (16-byte
+header + payload) through :class:`core.protocols.oculus.OculusStream`. Each
+SimplePingResult becomes a :class:`SonarFrame` stamped with its *capture* time, taken as the
+arrival of its last byte minus the configured ``latency_s``. SimpleFire is re-sent every
+``fire_every_s`` as a keep-alive (the sonar stops pinging without one). A dropped or refused
+connection is retried with backoff.
+
+GLF (Gemini logs, PROTOCOLS.md §4.1): frames are replayed at their recorded spacing.
+"""
+from __future__ import annotations
+
+import importlib
+import socket
+import threading
+import time
+
+from core.drivers import HealthTracker
+from core.messages import SonarFrame
+from core.protocols.oculus import OculusPing, OculusStream, encode_simple_fire, to_sonar_frame
+
+#: SimpleFire pingRate code by rate in Hz.
+PING_RATE_CODE = {10.0: 0, 15.0: 1, 40.0: 2, 5.0: 3, 2.0: 4}
+FLAG_RANGE_IN_M, FLAG_SIMPLE_RETURN = 0x01, 0x08
+
+
+class OculusClient:
+    """TCP client for an Oculus M-series sonar.
+
+    Parameters
+    ----------
+    host, port : str, int
+        The sonar (52100 on the real head).
+    range_m : float
+        Range asked for in SimpleFire, m.
+    rate : float
+        Ping rate, Hz: one of 2, 5, 10, 15, 40.
+    latency_s : float
+        Capture-to-arrival delay subtracted from the arrival time, s.
+    gain_pct, master_mode : float, int
+        SimpleFire gain (%) and mode (1 LF wide, 2 HF narrow).
+    stale_s : float
+        Stale after this long without a frame, s.
+    """
+
+    name = "sonar"
+
+    def __init__(self, host: str, port: int = 52100, range_m: float = 8.0, rate: float = 2.0,
+                 latency_s: float = 0.0, gain_pct: float = 50.0, master_mode: int = 1,
+                 stale_s: float = 2.0, fire_every_s: float = 1.0, backoff_s: float = 0.1,
+                 backoff_max_s: float = 2.0, connect_timeout_s: float = 1.0) -> None:
+        if float(rate) not in PING_RATE_CODE:
+            raise ValueError(f"sonar: rate must be one of 2, 5, 10, 15, 40 Hz, got {rate!r}")
+        self.host, self.port = host, int(port)
+        self.fire = encode_simple_fire(master_mode=master_mode, ping_rate=PING_RATE_CODE[float(rate)],
+                                       range_m=float(range_m), gain_percent=float(gain_pct),
+                                       flags=FLAG_RANGE_IN_M | FLAG_SIMPLE_RETURN)
+        self.latency_s = float(latency_s)
+        self.fire_every_s = fire_every_s
+        self.backoff_s, self.backoff_max_s = backoff_s, backoff_max_s
+        self.connect_timeout_s = connect_timeout_s
+        self.health = HealthTracker(self.name, stale_s)
+        self.connects = 0
+        self.frames = 0
+        self._lock = threading.Lock()
+        self._samples: list[SonarFrame] = []
+        self._sock: socket.socket | None = None
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="oculus", daemon=True)
+        self._thread.start()
+
+    def _session(self, sock: socket.socket) -> None:
+        stream = OculusStream()
+        seen_err = 0
+        sock.sendall(self.fire)
+        last_fire = time.monotonic()
+        sock.settimeout(0.1)
+        while not self._stop.is_set():
+            if time.monotonic() - last_fire >= self.fire_every_s:
+                sock.sendall(self.fire)
+                last_fire = time.monotonic()
+            try:
+                data = sock.recv(1 << 16)
+            except socket.timeout:
+                continue
+            if not data:
+                raise ConnectionError("closed by the sonar")
+            t = time.monotonic()
+            msgs = stream.feed(data)
+            if stream.errors > seen_err:
+                self.health.add_errors(stream.errors - seen_err, stream.last_error)
+                seen_err = stream.errors
+            for m in msgs:
+                if isinstance(m, OculusPing):
+                    fr = to_sonar_frame(m, t - self.latency_s)
+                    with self._lock:
+                        self._samples.append(fr)
+                    self.frames += 1
+                    self.health.mark(t)
+
+    def _run(self) -> None:
+        wait = self.backoff_s
+        while not self._stop.is_set():
+            try:
+                sock = socket.create_connection((self.host, self.port), timeout=self.connect_timeout_s)
+            except OSError as e:
+                self.health.set_connected(False, f"cannot connect to {self.host}:{self.port}: {e}")
+                self._stop.wait(wait)
+                wait = min(self.backoff_max_s, wait * 2)
+                continue
+            self._sock = sock
+            self.connects += 1
+            wait = self.backoff_s
+            self.health.set_connected(True, f"connected to {self.host}:{self.port}")
+            try:
+                self._session(sock)
+            except (OSError, ConnectionError) as e:
+                self.health.set_connected(False, f"{self.host}:{self.port} lost: {e}")
+            finally:
+                self._sock = None
+                sock.close()
+            if not self._stop.is_set():
+                self._stop.wait(wait)
+        self.health.set_connected(False, "closed")
+
+    def drain(self) -> list[SonarFrame]:
+        with self._lock:
+            out, self._samples = self._samples, []
+        return out
+
+    def health_at(self, now: float):
+        return self.health.snapshot(now)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(1.5)
+
+
+class GlfSource:
+    """Replay a Gemini GLF log: frames are released at their recorded spacing, stamped with
+    ``time.monotonic()`` at release (the log's capture time shifted to now).
+
+    Parameters
+    ----------
+    path : str
+        The ``.glf`` file.
+    loop : bool
+        Start again at the end.
+    """
+
+    name = "sonar"
+
+    def __init__(self, path: str, loop: bool = False, stale_s: float = 2.0) -> None:
+        try:
+            glf = importlib.import_module("core.protocols.glf")
+        except ImportError as e:
+            raise ValueError(f"sonar: GLF replay needs core.protocols.glf ({e})") from e
+        self.frames_in = glf.read_glf_frames(path)  # list[(t_log_s, SonarFrame)]
+        if not self.frames_in:
+            raise ValueError(f"sonar: {path} holds no image records")
+        self.loop = loop
+        self.health = HealthTracker(self.name, stale_s)
+        self.health.set_connected(True, f"replaying {path}")
+        self.frames = 0
+        self._lock = threading.Lock()
+        self._samples: list[SonarFrame] = []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="glf", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        import dataclasses
+        while not self._stop.is_set():
+            t0_log = self.frames_in[0][0]
+            t0 = time.monotonic()
+            for t_log, fr in self.frames_in:
+                due = t0 + (t_log - t0_log)
+                if self._stop.wait(max(0.0, due - time.monotonic())):
+                    return
+                t = time.monotonic()
+                with self._lock:
+                    self._samples.append(dataclasses.replace(fr, t=t, source="glf"))
+                self.frames += 1
+                self.health.mark(t)
+            if not self.loop:
+                self.health.set_connected(False, "end of log")
+                return
+
+    def drain(self) -> list[SonarFrame]:
+        with self._lock:
+            out, self._samples = self._samples, []
+        return out
+
+    def health_at(self, now: float):
+        return self.health.snapshot(now)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(1.0)
