@@ -4,8 +4,12 @@
     M nu_dot + C_RB(nu) nu + C_A(nu_r) nu_r + D(nu_r) nu_r + g(eta) = tau + tau_wave   (eq. 5)
 
 with M = M_RB + M_A, nu_r = nu - [R^T u_f; 0] (u_f: current plus wave orbital velocity, NED)
-and tau_wave = [(rho V I3 + M_A,11) R^T a_w; rho V r_b x R^T a_w] (Froude-Krylov plus added
-mass, VEHICLE.md §5). Body origin CO = centre of buoyancy; CG at r_g below it.
+and tau_wave = [rho V R^T a_w + M_A,11 (R^T a_w - omega x R^T u_f); rho V r_b x R^T a_w]
+(Froude-Krylov plus added mass, VEHICLE.md §5). The ``omega x R^T u_f`` term is the rotation
+of the body frame: with it M_A multiplies d/dt nu_r exactly (Fossen 2021 §10.3, irrotational
+current). VEHICLE.md's form omits it; without it a pitching body in the medium preset picks
+up a second-order heave force of ~0.1 N (q times u_w through Zwd) and sinks ~0.3 m in 80 s.
+Body origin CO = centre of buoyancy; CG at r_g below it.
 
 Two implementations of the same model live here:
 
@@ -37,14 +41,17 @@ import numpy as np
 from numba import njit
 
 from sim.params import make_params
-from sim.waves import WaveComponents, wave_kinematics_nb
+from sim.waves import WaveComponents, wave_kinematics_moving_nb
 
 #: Default physics step, s (integer milliseconds; see the module docstring).
 DEFAULT_DT = 0.01
 #: Time constant of the mean-position low-pass filter for wave kinematics, s. Long against
-#: the wave periods (1-2 s: the orbit is attenuated ~20x and lagged 90 deg, so the spurious
-#: second-order drift of VEHICLE.md §5 vanishes) yet short enough to follow a vehicle's depth.
-MEAN_POSITION_TAU_S = 5.0
+#: the wave periods (at T = 1.5 s the orbit leaks through ~1/40, 90 deg lagged), short enough
+#: to follow a depth change. The residual spurious vertical drift is ~k a^2 e^(-2kz) / tau
+#: (5e-5 m/s for the medium preset at 0.75 m), against 8 mm/s when the kinematics are taken
+#: at the instantaneous position (VEHICLE.md §5). The filter's own velocity enters through
+#: the convective term (p_m_dot . grad) u_w, so the body is not dragged by the leak.
+MEAN_POSITION_TAU_S = 10.0
 
 N_STATE = 19
 ETA, NU, THR, PMEAN = 0, 6, 12, 16
@@ -206,7 +213,8 @@ def rhs_numpy(params: dict, eta: np.ndarray, nu: np.ndarray, tau: np.ndarray,
     W, B = weight_buoyancy(params)
     rhoV = B / params["g"]
     ab = R.T @ a_w
-    tau_wave = np.concatenate([(rhoV * np.eye(3) + MA[:3, :3]) @ ab,
+    afb = ab - np.cross(nu[3:], R.T @ u_f)  # d/dt (R^T u_f) in {b}
+    tau_wave = np.concatenate([rhoV * ab + MA[:3, :3] @ afb,
                                rhoV * np.cross(np.asarray(params["r_bb"], float), ab)])
     f = (tau + tau_wave - coriolis_matrix(MRB, nu) @ nu - coriolis_matrix(MA, nu_r) @ nu_r
          - damping(params, nu_r) @ nu_r - restoring_forces(params, eta))
@@ -257,8 +265,12 @@ def pack_params(params: dict, *, current_ned=(0.0, 0.0, 0.0), thruster_lag: bool
     return P
 
 
+#: scratch floats needed by :func:`rhs_nb`
+N_WORK = 64
+
+
 @njit(cache=True)
-def rhs_nb(t, x, tau6, P, Wv, dx):
+def rhs_nb(t, x, tau6, P, Wv, dx, wk):
     """State derivative of eqs. 1 and 5 with lag, current and waves (numba), written to ``dx``.
 
     Parameters
@@ -276,6 +288,8 @@ def rhs_nb(t, x, tau6, P, Wv, dx):
         Wave component table (n = 0 for calm water).
     dx : ndarray, shape (19,)
         Output.
+    wk : ndarray, shape (N_WORK,)
+        Scratch space (avoids heap allocation in the inner loop).
     """
     phi = x[3]
     th = x[4]
@@ -286,71 +300,77 @@ def rhs_nb(t, x, tau6, P, Wv, dx):
     st = math.sin(th)
     cp = math.cos(psi)
     sp = math.sin(psi)
-    R = np.empty((3, 3))
-    R[0, 0] = cp * ct
-    R[0, 1] = cp * st * sf - sp * cf
-    R[0, 2] = cp * cf * st + sp * sf
-    R[1, 0] = sp * ct
-    R[1, 1] = sf * st * sp + cp * cf
-    R[1, 2] = st * sp * cf - cp * sf
-    R[2, 0] = -st
-    R[2, 1] = ct * sf
-    R[2, 2] = ct * cf
+    R = wk[0:9]  # row-major J1(eta2), eq. 2
+    R[0] = cp * ct
+    R[1] = cp * st * sf - sp * cf
+    R[2] = cp * cf * st + sp * sf
+    R[3] = sp * ct
+    R[4] = sf * st * sp + cp * cf
+    R[5] = st * sp * cf - cp * sf
+    R[6] = -st
+    R[7] = ct * sf
+    R[8] = ct * cf
 
     # fluid velocity (current + waves) and wave acceleration, NED, at the mean position
-    uf = np.empty(3)
-    aw = np.zeros(3)
+    uf = wk[9:12]
+    aw = wk[12:15]
+    uw = wk[15:18]
+    ac = wk[45:48]
+    Tm = P[P_TMEAN]
     for i in range(3):
         uf[i] = P[P_VC + i]
+        aw[i] = 0.0
     if Wv.shape[0] > 0:
-        uw = np.empty(3)
-        wave_kinematics_nb(t, x[PMEAN], x[PMEAN + 1], x[PMEAN + 2], Wv, P[P_DEPTH], uw, aw)
+        # the evaluation point moves with the filter: d/dt u_w(p_m(t), t) = a_w + (p_m_dot . grad) u_w
+        wave_kinematics_moving_nb(t, x[PMEAN], x[PMEAN + 1], x[PMEAN + 2],
+                                  (x[0] - x[PMEAN]) / Tm, (x[1] - x[PMEAN + 1]) / Tm,
+                                  (x[2] - x[PMEAN + 2]) / Tm, Wv, P[P_DEPTH], uw, aw, ac)
         for i in range(3):
             uf[i] += uw[i]
+            aw[i] += ac[i]
 
-    nu = np.empty(6)
-    nur = np.empty(6)
+    nu = x[NU:NU + 6]
+    nur = wk[18:24]
     for i in range(6):
-        nu[i] = x[NU + i]
         nur[i] = nu[i]
-    ab = np.empty(3)
+    ab = wk[24:27]  # R^T a_w
+    ufb = wk[39:42]  # R^T u_f
     for i in range(3):
         s1 = 0.0
         s2 = 0.0
         for j in range(3):
-            s1 += R[j, i] * uf[j]
-            s2 += R[j, i] * aw[j]
+            s1 += R[3 * j + i] * uf[j]
+            s2 += R[3 * j + i] * aw[j]
         nur[i] -= s1
+        ufb[i] = s1
         ab[i] = s2
+    # d/dt (R^T u_f) = R^T a_w - omega x R^T u_f: the fluid acceleration seen in {b}
+    afb = wk[42:45]
+    afb[0] = ab[0] - (nu[4] * ufb[2] - nu[5] * ufb[1])
+    afb[1] = ab[1] - (nu[5] * ufb[0] - nu[3] * ufb[2])
+    afb[2] = ab[2] - (nu[3] * ufb[1] - nu[4] * ufb[0])
 
-    f = np.empty(6)
+    f = wk[27:33]
     # generalised force: command (through the lag) ...
     for i in range(6):
         f[i] = tau6[i]
     if P[P_LAG] > 0.5:
         T = P[P_TTHR]
         for j in range(4):
-            ia = 0
-            if j == 0:
-                ia = 0
-            elif j == 1:
-                ia = 1
-            elif j == 2:
-                ia = 2
-            else:
-                ia = 5
+            ia = j if j < 3 else 5
             f[ia] = x[THR + j]
             dx[THR + j] = (tau6[ia] - x[THR + j]) / T
     else:
         for j in range(4):
             dx[THR + j] = 0.0
 
-    # ... plus waves: Froude-Krylov + added mass
+    # ... plus the fluid: Froude-Krylov rho V R^T a_w and added mass M_A,11 d/dt(R^T u_f)
+    # (VEHICLE.md section 5; the omega x term makes M_A act on nu_r_dot exactly, Fossen 10.3)
     rhoV = P[P_RHOV]
     for i in range(3):
         s = rhoV * ab[i]
         for j in range(3):
-            s += P[P_MA + 6 * i + j] * ab[j]
+            s += P[P_MA + 6 * i + j] * afb[j]
         f[i] += s
     rb0 = P[P_RB]
     rb1 = P[P_RB + 1]
@@ -360,15 +380,19 @@ def rhs_nb(t, x, tau6, P, Wv, dx):
     f[5] += rhoV * (rb0 * ab[1] - rb1 * ab[0])
 
     # minus C_RB(nu) nu and C_A(nu_r) nu_r (m2c rule: C v = [v2 x a1; v1 x a1 + v2 x a2])
+    a1 = wk[33:36]
+    a2 = wk[36:39]
     for pass_ in range(2):
         base = P_MRB if pass_ == 0 else P_MA
         v = nu if pass_ == 0 else nur
-        a1 = np.zeros(3)
-        a2 = np.zeros(3)
         for i in range(3):
+            s1 = 0.0
+            s2 = 0.0
             for j in range(6):
-                a1[i] += P[base + 6 * i + j] * v[j]
-                a2[i] += P[base + 6 * (i + 3) + j] * v[j]
+                s1 += P[base + 6 * i + j] * v[j]
+                s2 += P[base + 6 * (i + 3) + j] * v[j]
+            a1[i] = s1
+            a2[i] = s2
         f[0] -= v[4] * a1[2] - v[5] * a1[1]
         f[1] -= v[5] * a1[0] - v[3] * a1[2]
         f[2] -= v[3] * a1[1] - v[4] * a1[0]
@@ -402,16 +426,48 @@ def rhs_nb(t, x, tau6, P, Wv, dx):
 
     # eta_dot = J(eta) nu (eqs. 1-3)
     for i in range(3):
-        dx[i] = R[i, 0] * nu[0] + R[i, 1] * nu[1] + R[i, 2] * nu[2]
+        dx[i] = R[3 * i] * nu[0] + R[3 * i + 1] * nu[1] + R[3 * i + 2] * nu[2]
     tt = st / ct
     dx[3] = nu[3] + sf * tt * nu[4] + cf * tt * nu[5]
     dx[4] = cf * nu[4] - sf * nu[5]
     dx[5] = (sf * nu[4] + cf * nu[5]) / ct
 
     # mean position low-pass
-    Tm = P[P_TMEAN]
     for i in range(3):
         dx[PMEAN + i] = (x[i] - x[PMEAN + i]) / Tm
+
+
+@njit(cache=True)
+def _rk4_into(t, dt, x, tau6, P, Wv, out, wk):
+    """RK4 step from ``x`` into ``out`` (may not alias ``x``), scratch ``wk`` (5 * 19 + N_WORK)."""
+    n = N_STATE
+    k1 = wk[0:n]
+    k2 = wk[n:2 * n]
+    k3 = wk[2 * n:3 * n]
+    k4 = wk[3 * n:4 * n]
+    xs = wk[4 * n:5 * n]
+    w = wk[5 * n:5 * n + N_WORK]
+    rhs_nb(t, x, tau6, P, Wv, k1, w)
+    for i in range(n):
+        xs[i] = x[i] + 0.5 * dt * k1[i]
+    rhs_nb(t + 0.5 * dt, xs, tau6, P, Wv, k2, w)
+    for i in range(n):
+        xs[i] = x[i] + 0.5 * dt * k2[i]
+    rhs_nb(t + 0.5 * dt, xs, tau6, P, Wv, k3, w)
+    for i in range(n):
+        xs[i] = x[i] + dt * k3[i]
+    rhs_nb(t + dt, xs, tau6, P, Wv, k4, w)
+    for i in range(n):
+        out[i] = x[i] + dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+    out[5] = (out[5] + math.pi) % (2.0 * math.pi) - math.pi
+    if P[P_LAG] < 0.5:
+        out[THR] = tau6[0]
+        out[THR + 1] = tau6[1]
+        out[THR + 2] = tau6[2]
+        out[THR + 3] = tau6[5]
+
+
+N_RK4_WORK = 5 * N_STATE + N_WORK
 
 
 @njit(cache=True)
@@ -421,31 +477,9 @@ def rk4_step_nb(t, dt, x, tau6, P, Wv):
     psi is wrapped to [-pi, pi) after the step. With the lag off, the lag states are set to
     the command so that switching the lag on later is bumpless.
     """
-    n = x.shape[0]
-    k1 = np.empty(n)
-    k2 = np.empty(n)
-    k3 = np.empty(n)
-    k4 = np.empty(n)
-    xs = np.empty(n)
-    rhs_nb(t, x, tau6, P, Wv, k1)
-    for i in range(n):
-        xs[i] = x[i] + 0.5 * dt * k1[i]
-    rhs_nb(t + 0.5 * dt, xs, tau6, P, Wv, k2)
-    for i in range(n):
-        xs[i] = x[i] + 0.5 * dt * k2[i]
-    rhs_nb(t + 0.5 * dt, xs, tau6, P, Wv, k3)
-    for i in range(n):
-        xs[i] = x[i] + dt * k3[i]
-    rhs_nb(t + dt, xs, tau6, P, Wv, k4)
-    out = np.empty(n)
-    for i in range(n):
-        out[i] = x[i] + dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
-    out[5] = (out[5] + math.pi) % (2.0 * math.pi) - math.pi
-    if P[P_LAG] < 0.5:
-        out[THR] = tau6[0]
-        out[THR + 1] = tau6[1]
-        out[THR + 2] = tau6[2]
-        out[THR + 3] = tau6[5]
+    out = np.empty(N_STATE)
+    wk = np.empty(N_RK4_WORK)
+    _rk4_into(t, dt, x, tau6, P, Wv, out, wk)
     return out
 
 
@@ -453,9 +487,43 @@ def rk4_step_nb(t, dt, x, tau6, P, Wv):
 def rk4_run_nb(k0, dt_ms, n, x, tau6, P, Wv):
     """``n`` RK4 steps from tick ``k0`` (t = k dt, dt in integer ms) with ``tau6`` held; new state."""
     dt = dt_ms / 1000.0
+    a = x.copy()
+    b = np.empty(N_STATE)
+    wk = np.empty(N_RK4_WORK)
     for i in range(n):
-        x = rk4_step_nb((k0 + i) * dt_ms / 1000.0, dt, x, tau6, P, Wv)
-    return x
+        _rk4_into((k0 + i) * dt_ms / 1000.0, dt, a, tau6, P, Wv, b, wk)
+        a, b = b, a
+    return a
+
+
+# one flat buffer per vehicle: fewer arguments make the Python -> numba call ~3x cheaper
+B_X = 0
+B_TAU = N_STATE
+B_DTMS = B_TAU + 6
+B_P = B_DTMS + 1
+B_OUT = B_P + N_P
+B_WK = B_OUT + N_STATE
+N_BUF = B_WK + N_RK4_WORK
+
+
+@njit(cache=True)
+def rk4_advance_nb(buf, Wv, k0, n):
+    """Advance the state held in ``buf`` by ``n`` RK4 ticks from tick ``k0``, in place.
+
+    ``buf`` layout: state [B_X:B_X+19], held command tau6 [B_TAU:+6], dt in ms [B_DTMS],
+    packed parameters [B_P:+N_P], then scratch. t = k dt_ms / 1000 at the start of each step.
+    """
+    x = buf[B_X:B_X + N_STATE]
+    tau6 = buf[B_TAU:B_TAU + 6]
+    P = buf[B_P:B_P + N_P]
+    out = buf[B_OUT:B_OUT + N_STATE]
+    wk = buf[B_WK:B_WK + N_RK4_WORK]
+    dt_ms = buf[B_DTMS]
+    dt = dt_ms / 1000.0
+    for i in range(n):
+        _rk4_into((k0 + i) * dt_ms / 1000.0, dt, x, tau6, P, Wv, out, wk)
+        for j in range(N_STATE):
+            x[j] = out[j]
 
 
 def dt_to_ms(dt: float | None) -> int:
@@ -496,15 +564,20 @@ class VehicleModel:
         self.dt = self.dt_ms / 1000.0
         waves = waves if waves is not None else WaveComponents.calm()
         self.waves = waves
-        self.P = pack_params(self.params, current_ned=current_ned, thruster_lag=thruster_lag,
-                             mean_tau_s=mean_tau_s, depth_m=waves.depth_m)
+        self._buf = np.zeros(N_BUF)
+        self._buf[B_P:B_P + N_P] = pack_params(self.params, current_ned=current_ned,
+                                               thruster_lag=thruster_lag, mean_tau_s=mean_tau_s,
+                                               depth_m=waves.depth_m)
+        self._buf[B_DTMS] = self.dt_ms
+        #: views into the flat buffer: state (19,), held command (6,), packed parameters
+        self.x = self._buf[B_X:B_X + N_STATE]
+        self.tau6 = self._buf[B_TAU:B_TAU + 6]
+        self.P = self._buf[B_P:B_P + N_P]
         self.Wv = waves.table()
-        self.x = np.zeros(N_STATE)
         self.x[ETA:ETA + 6] = _vec6("eta0", eta0)
         self.x[NU:NU + 6] = _vec6("nu0", nu0)
         self.x[PMEAN:PMEAN + 3] = self.x[0:3]
         self.k = 0
-        self.tau6 = np.zeros(6)
 
     @property
     def t(self) -> float:
@@ -517,25 +590,22 @@ class VehicleModel:
 
     def set_command(self, tau6: np.ndarray) -> None:
         """Set the held generalised command (6,), N and N m, applied from the next step."""
-        self.tau6 = np.array(tau6, dtype=float).reshape(6)
+        self.tau6[:] = np.asarray(tau6, dtype=float).reshape(6)
 
     def step(self, n: int = 1) -> None:
         """Advance ``n`` ticks with the held command."""
-        if n == 1:
-            self.x = rk4_step_nb(self.t, self.dt, self.x, self.tau6, self.P, self.Wv)
-        else:
-            self.x = rk4_run_nb(self.k, self.dt_ms, n, self.x, self.tau6, self.P, self.Wv)
+        rk4_advance_nb(self._buf, self.Wv, self.k, n)
         self.k += n
 
     def derivative(self) -> np.ndarray:
         """State derivative at the current time and state, shape (19,)."""
         dx = np.empty(N_STATE)
-        rhs_nb(self.t, self.x, self.tau6, self.P, self.Wv, dx)
+        rhs_nb(self.t, self.x, self.tau6, self.P, self.Wv, dx, np.empty(N_WORK))
         return dx
 
     def reset_thrust(self) -> None:
         """Zero the command and the produced thrust (the lag states) at once."""
-        self.tau6 = np.zeros(6)
+        self.tau6[:] = 0.0
         self.x[THR:THR + 4] = 0.0
 
 

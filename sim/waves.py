@@ -75,28 +75,29 @@ def wavenumber(omega: float | np.ndarray, depth_m: float, g: float = G) -> np.nd
 
 
 @njit(cache=True)
-def wave_kinematics_nb(t, x, y, z, W, h, u, a):
-    """Airy velocity and acceleration at one point, summed over the components in ``W``.
+def wave_kinematics_moving_nb(t, x, y, z, vx, vy, vz, W, h, u, a, ac):
+    """Airy velocity, acceleration and convective term at a moving point (numba).
 
     Parameters
     ----------
     t : float
         Time, s.
     x, y, z : float
-        NED position, m (z down; clamped to >= 0).
+        NED position of the evaluation point, m (z down; clamped to >= 0).
+    vx, vy, vz : float
+        Velocity of the evaluation point, NED, m/s.
     W : ndarray, shape (n, 6)
         Component table, columns amp, omega, k, cos(beta), sin(beta), phase.
     h : float
         Water depth, m.
-    u, a : ndarray, shape (3,)
-        Output: fluid velocity (m/s) and acceleration (m/s^2), NED; overwritten.
+    u, a, ac : ndarray, shape (3,)
+        Output, overwritten: fluid velocity u_w (m/s), local acceleration du_w/dt (m/s^2) and
+        convective term (v . grad) u_w (m/s^2), all NED. d/dt u_w(p(t), t) = a + ac.
     """
-    u[0] = 0.0
-    u[1] = 0.0
-    u[2] = 0.0
-    a[0] = 0.0
-    a[1] = 0.0
-    a[2] = 0.0
+    for i in range(3):
+        u[i] = 0.0
+        a[i] = 0.0
+        ac[i] = 0.0
     zz = z if z > 0.0 else 0.0
     for i in range(W.shape[0]):
         amp = W[i, 0]
@@ -115,14 +116,32 @@ def wave_kinematics_nb(t, x, y, z, W, h, u, a):
             fs = math.sinh(k * (h - zz)) / s
         c = math.cos(chi)
         sn = math.sin(chi)
-        uh = amp * om * fc * c
-        ah = amp * om * om * fc * sn
+        aw = amp * om
+        uh = aw * fc * c
+        ah = aw * om * fc * sn
         u[0] += uh * cb
         u[1] += uh * sb
-        u[2] += -amp * om * fs * sn
+        u[2] += -aw * fs * sn
         a[0] += ah * cb
         a[1] += ah * sb
-        a[2] += amp * om * om * fs * c
+        a[2] += aw * om * fs * c
+        # gradients: d/dx_h and d/dz of u_h and w (dfc/dz = -k fs, dfs/dz = -k fc)
+        vh = vx * cb + vy * sb
+        duh = vh * (-aw * k * fc * sn) + vz * (-aw * k * fs * c)
+        dw = vh * (-aw * k * fs * c) + vz * (aw * k * fc * sn)
+        ac[0] += duh * cb
+        ac[1] += duh * sb
+        ac[2] += dw
+
+
+@njit(cache=True)
+def wave_kinematics_nb(t, x, y, z, W, h, u, a):
+    """Airy velocity ``u`` (m/s) and local acceleration ``a`` (m/s^2), NED, at a fixed point.
+
+    See :func:`wave_kinematics_moving_nb` for the parameters.
+    """
+    ac = np.empty(3)
+    wave_kinematics_moving_nb(t, x, y, z, 0.0, 0.0, 0.0, W, h, u, a, ac)
 
 
 @dataclass(frozen=True, eq=False)

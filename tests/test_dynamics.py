@@ -1,0 +1,280 @@
+"""Vehicle dynamics (sim/dynamics.py, sim/params.py) against the reference run and physics."""
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from sim import simulate_open_loop
+from sim import dynamics as dyn
+from sim.params import DEFAULT_PARAMS, SONAR_LEVER_ARM, make_params
+from sim.waves import medium, RegularWave
+
+
+def _ref_tau(t: float) -> np.ndarray:
+    if t < 10.0:
+        return np.array([20.0, 10.0, 5.0, 0.0, 0.0, 2.0])
+    if t < 20.0:
+        return np.array([-10.0, 5.0, -5.0, 0.0, 0.0, -1.0])
+    return np.zeros(6)
+
+
+@pytest.fixture(scope="module")
+def reference(shared):
+    meta = json.loads((shared / "reference" / "pvs_nessie_openloop_40s.json").read_text())
+    csv = np.loadtxt(shared / "reference" / "pvs_nessie_openloop_40s.csv", delimiter=",", skiprows=1)
+    return meta["params"], csv
+
+
+# ---------------------------------------------------------------- parameters
+def test_default_params_have_exactly_the_reference_json_keys(reference):
+    params, _ = reference
+    assert set(DEFAULT_PARAMS) == set(params)
+    p = make_params(params)
+    for k, v in params.items():
+        assert np.allclose(p[k], v), k
+    assert SONAR_LEVER_ARM == (0.35, 0.0, 0.0)
+
+
+def test_make_params_rejects_unknown_key_by_name():
+    with pytest.raises(ValueError, match="Xuuu"):
+        make_params({"Xuuu": 1.0})
+
+
+@pytest.mark.parametrize("over, word", [
+    ({"m": "heavy"}, "m: 'heavy' is not a number"),
+    ({"m": -4.0}, "m:"),
+    ({"tau_max": (1.0, 2.0)}, "tau_max: expected 4"),
+    ({"r_bg": (0.0, 0.0, float("nan"))}, "r_bg"),
+    ({"Xu": True}, "Xu"),
+])
+def test_make_params_rejects_bad_values_with_named_error(over, word):
+    with pytest.raises(ValueError, match=word.replace("(", r"\(")):
+        make_params(over)
+
+
+def test_make_params_applies_nothing_when_one_override_is_bad():
+    before = dict(DEFAULT_PARAMS)
+    with pytest.raises(ValueError):
+        make_params({"m": 50.0, "Iz": -1.0})
+    assert DEFAULT_PARAMS == before
+
+
+# ---------------------------------------------------------------- matrices
+def test_mass_matrix_matches_vehicle_md_derived_figures():
+    M = dyn.mass_matrix(make_params())
+    assert np.allclose(np.diag(M), [52.0, 80.0, 85.0, 2.664, 2.614, 2.900], atol=1e-12)
+    assert M[0, 4] == pytest.approx(1.6) and M[4, 0] == pytest.approx(1.6)
+    assert M[1, 3] == pytest.approx(-1.6) and M[3, 1] == pytest.approx(-1.6)
+    off = M.copy()
+    off[np.diag_indices(6)] = 0
+    off[0, 4] = off[4, 0] = off[1, 3] = off[3, 1] = 0
+    assert np.all(off == 0)
+
+
+def test_coriolis_matrices_are_skew_symmetric_and_do_no_work():
+    p = make_params()
+    rng = np.random.default_rng(3)
+    for M in (dyn.rigid_body_mass(p), dyn.added_mass(p)):
+        for _ in range(5):
+            nu = rng.normal(size=6)
+            C = dyn.coriolis_matrix(M, nu)
+            assert np.allclose(C, -C.T, atol=1e-14)
+            assert abs(nu @ C @ nu) < 1e-12
+
+
+def test_munk_moment_is_28_uv():
+    """C_A keeps the Munk moment (Yvd - Xud) u v = 28 u v N m (VEHICLE.md §3)."""
+    p = make_params()
+    nu = np.array([0.3, 0.2, 0.0, 0.0, 0.0, 0.0])
+    N_munk = -(dyn.coriolis_matrix(dyn.added_mass(p), nu) @ nu)[5]
+    assert N_munk == pytest.approx(-28.0 * 0.3 * 0.2)  # -(C nu): destabilising term on the rhs
+
+
+def test_restoring_forces_are_bg_moment_when_neutral():
+    p = make_params()
+    eta = np.array([0, 0, 1, math.radians(10), math.radians(-5), 0.3])
+    g = dyn.restoring_forces(p, eta)
+    zgW = 0.04 * 40 * 9.81
+    assert np.allclose(g[:3], 0.0, atol=1e-12)
+    assert g[3] == pytest.approx(zgW * math.cos(eta[4]) * math.sin(eta[3]))
+    assert g[4] == pytest.approx(zgW * math.sin(eta[4]))
+    assert g[5] == pytest.approx(0.0)
+
+
+def test_J1_is_a_rotation_and_J2_inverts_body_rates():
+    eta2 = np.array([0.1, -0.2, 2.5])
+    R = dyn.J1(eta2)
+    assert np.allclose(R @ R.T, np.eye(3), atol=1e-14)
+    assert np.linalg.det(R) == pytest.approx(1.0)
+    # yaw-only rotation sends body x to (cos psi, sin psi, 0)
+    assert np.allclose(dyn.J1(np.array([0, 0, 0.5])) @ [1, 0, 0], [math.cos(0.5), math.sin(0.5), 0])
+    assert np.allclose(dyn.J2(np.zeros(3)), np.eye(3))
+
+
+def test_numba_rhs_matches_readable_blocks_with_current_and_waves():
+    p = make_params({"buoy_excess_N": 1.5, "r_bb": (0.01, -0.02, 0.0)})
+    wave = RegularWave(0.15, 1.5, 30.0).realise()
+    current = np.array([0.1, -0.05, 0.0])
+    P = dyn.pack_params(p, current_ned=current, thruster_lag=False, depth_m=wave.depth_m)
+    rng = np.random.default_rng(7)
+    for _ in range(10):
+        x = np.zeros(dyn.N_STATE)
+        x[:6] = rng.normal(scale=[1, 1, 0.5, 0.2, 0.2, 2.0]) + [0, 0, 1.0, 0, 0, 0]
+        x[6:12] = rng.normal(scale=[0.3, 0.3, 0.2, 0.2, 0.2, 0.3])
+        x[16:19] = x[0:3]  # mean position = position: no convective term
+        tau = rng.normal(scale=[20, 10, 10, 1, 1, 4])
+        t = float(rng.uniform(0, 100))
+        dx = np.empty(dyn.N_STATE)
+        dyn.rhs_nb(t, x, tau, P, wave.table(), dx, np.empty(dyn.N_WORK))
+        u_w, a_w = wave.kinematics(t, *x[0:3])
+        eta_dot, nu_dot = dyn.rhs_numpy(p, x[:6], x[6:12], tau, u_f=current + u_w, a_w=a_w)
+        assert np.allclose(dx[:6], eta_dot, rtol=1e-12, atol=1e-12)
+        assert np.allclose(dx[6:12], nu_dot, rtol=1e-10, atol=1e-12)
+
+
+# ---------------------------------------------------------------- reference run
+def test_reference_run_matches_pvs_file_to_micrometres(reference):
+    params, ref = reference
+    out = simulate_open_loop(params, _ref_tau, 40.0)
+    assert out.shape == ref.shape == (401, 13)
+    assert np.allclose(out[:, 0], ref[:, 0], atol=1e-12)
+    pos_err = np.abs(out[:, 1:4] - ref[:, 1:4]).max()
+    ang_err = np.abs(out[:, 4:7] - ref[:, 4:7]).max()
+    vel_err = np.abs(out[:, 7:13] - ref[:, 7:13]).max()
+    print(f"reference run dt 10 ms: max position error {pos_err:.3e} m, angle {math.degrees(ang_err):.3e} deg,"
+          f" velocity {vel_err:.3e}")
+    # brief: 1 mm / 0.05 deg; VEHICLE.md §7: 1e-5 m, 1e-5 rad for a correct RK4
+    assert pos_err <= 1e-5 and ang_err <= 1e-5 and vel_err <= 1e-5
+    assert pos_err <= 1e-3 and math.degrees(ang_err) <= 0.05
+
+
+def test_reference_spot_values_and_yaw_reversal_from_munk_moment(reference):
+    params, _ = reference
+    out = simulate_open_loop(params, _ref_tau, 40.0, dt=0.02)
+    row = {round(r[0], 1): r for r in out}
+    assert row[10.0][1:3] == pytest.approx([3.012788, 3.397515], abs=2e-6)
+    assert row[40.0][6] == pytest.approx(0.206287, abs=2e-6)
+    # +2 N m applied, yet the Munk moment reverses the yaw rate at about 4.6 s
+    r = out[:, 12]
+    t_rev = out[np.argmax((out[:, 0] > 1.0) & (r < 0)), 0]
+    assert 4.3 <= t_rev <= 4.9
+
+
+def test_open_loop_rejects_step_that_does_not_divide_output_interval():
+    with pytest.raises(ValueError, match="does not divide"):
+        simulate_open_loop(DEFAULT_PARAMS, _ref_tau, 1.0, dt=0.03)
+    with pytest.raises(ValueError, match="whole number of milliseconds"):
+        simulate_open_loop(DEFAULT_PARAMS, _ref_tau, 1.0, dt=0.0125)
+    with pytest.raises(ValueError, match="tau"):
+        simulate_open_loop(DEFAULT_PARAMS, lambda t: np.zeros(4), 1.0)
+
+
+# ---------------------------------------------------------------- physics checks
+def test_neutral_vehicle_at_rest_stays_at_rest_for_60s():
+    m = dyn.VehicleModel(DEFAULT_PARAMS, eta0=[1.0, 2.0, 0.75, 0, 0, 0.4])
+    m.step(6000)
+    assert np.abs(m.x[:6] - [1.0, 2.0, 0.75, 0, 0, 0.4]).max() < 1e-12
+    assert np.abs(m.x[6:12]).max() < 1e-12
+
+
+def _crossing_period(t, y):
+    s = np.signbit(y)
+    idx = np.nonzero(s[1:] != s[:-1])[0]
+    tc = t[idx] - y[idx] * (t[idx + 1] - t[idx]) / (y[idx + 1] - y[idx])
+    return 2.0 * float(np.mean(np.diff(tc[:4])))
+
+
+@pytest.mark.parametrize("axis, period", [(3, 2.607), (4, 2.574)])
+def test_roll_and_pitch_return_level_after_10deg_with_period_near_2p6s(axis, period):
+    eta0 = np.zeros(6)
+    eta0[2] = 1.0
+    eta0[axis] = math.radians(10.0)
+    m = dyn.VehicleModel(DEFAULT_PARAMS, eta0=eta0, thruster_lag=False)
+    t, y = [], []
+    for _ in range(3000):
+        m.step()
+        t.append(m.t)
+        y.append(m.x[axis])
+    t, y = np.array(t), np.array(y)
+    T = _crossing_period(t, y)
+    assert T == pytest.approx(period, rel=0.01)
+    assert abs(math.degrees(y[-1])) < 0.05  # back to level after 30 s
+    # decaying: each swing smaller than the last
+    peaks = [np.abs(y[(t > k * T / 2) & (t < (k + 1) * T / 2)]).max() for k in range(1, 6)]
+    assert all(b < a for a, b in zip(peaks, peaks[1:]))
+
+
+def test_terminal_surge_speed_at_20N_is_0p486_m_s():
+    m = dyn.VehicleModel(DEFAULT_PARAMS, eta0=[0, 0, 0.75, 0, 0, 0])
+    m.set_command([20.0, 0, 0, 0, 0, 0])
+    m.step(6000)  # 60 s = 14 surge time constants
+    Xu, Xuu = 12.0, 60.0
+    u_theory = (-Xu + math.sqrt(Xu ** 2 + 4 * Xuu * 20.0)) / (2 * Xuu)
+    assert u_theory == pytest.approx(0.486, abs=5e-4)
+    assert m.x[6] == pytest.approx(u_theory, abs=1e-5)
+    assert abs(m.x[7]) < 1e-9 and abs(m.x[11]) < 1e-9
+
+
+def test_positive_buoyancy_rises_at_damping_balanced_speed():
+    m = dyn.VehicleModel({"buoy_excess_N": 2.0}, eta0=[0, 0, 3.0, 0, 0, 0])
+    m.step(3000)
+    Zw, Zww = 25.0, 150.0
+    w_theory = -(-Zw + math.sqrt(Zw ** 2 + 4 * Zww * 2.0)) / (2 * Zww)
+    assert m.x[8] == pytest.approx(w_theory, rel=1e-4)
+    assert m.x[2] < 3.0 - 0.5
+
+
+def test_thruster_lag_reaches_63pct_after_T_thr_and_can_be_switched_off():
+    on = dyn.VehicleModel(DEFAULT_PARAMS, eta0=[0, 0, 1, 0, 0, 0], thruster_lag=True)
+    on.set_command([10.0, -5.0, 4.0, 0, 0, 2.0])
+    on.step(15)  # 0.15 s = T_thr
+    frac = on.x[dyn.THR:dyn.THR + 4] / np.array([10.0, -5.0, 4.0, 2.0])
+    assert np.allclose(frac, 1 - math.exp(-1), atol=1e-8)
+    off = dyn.VehicleModel(DEFAULT_PARAMS, eta0=[0, 0, 1, 0, 0, 0], thruster_lag=False)
+    off.set_command([10.0, -5.0, 4.0, 0, 0, 2.0])
+    off.step(15)
+    # without the lag the full thrust acts from the first step: faster surge
+    assert off.x[6] > on.x[6] * 1.5
+    assert np.allclose(off.x[dyn.THR:dyn.THR + 4], [10.0, -5.0, 4.0, 2.0])
+
+
+def test_current_drifts_an_unpowered_vehicle_to_current_speed():
+    m = dyn.VehicleModel(DEFAULT_PARAMS, eta0=[0, 0, 1, 0, 0, 0.0], current_ned=(0.0, 0.1, 0.0))
+    m.step(6000)
+    assert m.x[7] == pytest.approx(0.1, abs=1e-4)  # sway = east current at psi = 0
+    assert m.x[1] > 4.0
+
+
+def test_free_neutral_body_rides_medium_wave_orbit_at_0p75m_without_sinking():
+    """VEHICLE.md §5: x and z amplitude 0.0196 m at 0.75 m, no spurious sinking (80 s)."""
+    wave = medium().realise()
+    a, k, om, h = wave.amp[0], wave.k[0], wave.omega[0], wave.depth_m
+    z0 = 0.75
+    fc = math.cosh(k * (h - z0)) / math.sinh(k * h)
+    fs = math.sinh(k * (h - z0)) / math.sinh(k * h)
+    assert a * fc == pytest.approx(0.0196, abs=1e-4)  # the table's orbit radius
+    # start on the orbit: at t = 0 the particle is at the top (z' = -a fs), moving forward
+    u0, _ = wave.kinematics(0.0, 0.0, 0.0, z0)
+    m = dyn.VehicleModel(DEFAULT_PARAMS, eta0=[0, 0, z0 - a * fs, 0, 0, 0],
+                         nu0=[u0[0], u0[1], u0[2], 0, 0, 0], waves=wave, thruster_lag=False)
+    m.x[dyn.PMEAN + 2] = z0
+    n = 8000
+    T, X = np.empty(n), np.empty((n, 3))
+    for i in range(n):
+        m.step()
+        T[i] = m.t
+        X[i] = m.x[0:3]
+    sel = T > 20.0
+    A = np.column_stack([np.cos(om * T[sel]), np.sin(om * T[sel]), np.ones(sel.sum()), T[sel]])
+    cx, *_ = np.linalg.lstsq(A, X[sel, 0], rcond=None)
+    cz, *_ = np.linalg.lstsq(A, X[sel, 2], rcond=None)
+    amp_x, amp_z = math.hypot(cx[0], cx[1]), math.hypot(cz[0], cz[1])
+    print(f"orbit amplitudes x {amp_x:.5f} m, z {amp_z:.5f} m (theory {a * fc:.5f}, {a * fs:.5f});"
+          f" mean depth {cz[2] + cz[3] * 50:.4f} m, drift x {cx[3] * 1e3:.3f} z {cz[3] * 1e3:.3f} mm/s")
+    assert amp_z == pytest.approx(a * fs, rel=0.01)
+    assert amp_x == pytest.approx(a * fc, rel=0.04)  # CG below CB: pitch coupling adds ~2 %
+    assert abs(X[-800:, 2].mean() - z0) < 0.01  # no sinking (kinematics at the body: +0.68 m)
+    assert abs(cz[3]) < 1e-4 and abs(cx[3]) < 1e-4  # m/s
