@@ -386,3 +386,27 @@ def test_oculus_client_unreachable_reports_disconnected_and_rejects_bad_rate():
         cli.close()
     with pytest.raises(ValueError, match="rate must be one of 2, 5, 10, 15, 40 Hz, got 3"):
         OculusClient("127.0.0.1", 1, rate=3)
+
+
+def test_dvl_pd6_lines_split_and_a_corrupt_line(tmp_path):
+    from datetime import datetime
+
+    from core.protocols import pd6
+    ens = [pd6.build_ensemble(time=datetime(2026, 1, 1, 0, 0, i), u=0.1 * i, v=-0.05, w=0.01,
+                              altitude=2.0) for i in range(1, 6)]
+    data = b"".join(pd6.encode_pd6(e) for e in ens)
+    data = data.replace(b":BS,", b":BS,\x00x", 1)  # the first ensemble's ship-frame line corrupted
+    dev = PtyDevice(tmp_path / "dvl")
+    drv = DvlDriver(str(tmp_path / "dvl"), fmt="pd6")
+    try:
+        assert wait_for(lambda: drv.port.connected)
+        write_split(dev, data, np.random.default_rng(11), 50)
+        assert wait_for(lambda: drv.records >= 5, 2.0)
+        s = [x for x in drv.drain() if x.valid]
+        assert [round(x.u, 3) for x in s][-4:] == [0.2, 0.3, 0.4, 0.5]
+        assert s[-1].v == pytest.approx(-0.05) and s[-1].w == pytest.approx(0.01)
+        assert s[-1].altitude == pytest.approx(2.0)
+        assert drv.health.decode_errors >= 1
+    finally:
+        drv.close()
+        dev.close()

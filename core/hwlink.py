@@ -1,0 +1,151 @@
+"""``HardwareLink``: the :class:`core.link.Link` the core uses on a real (or virtual) vehicle.
+
+Built from a link file (:mod:`core.linkfile`): one driver per configured device, each with
+its own reader thread, plus the MAVLink autopilot that carries thrust, arming and attitude.
+
+* ``now()`` is ``time.monotonic()``; every sample is stamped on arrival on that clock
+  (sonar frames: arrival minus the configured latency).
+* ``poll()`` merges what every driver decoded since the last call, sorted by time.
+* ``send_tau(tau)`` -> MANUAL_CONTROL (scaled per axis, see :mod:`core.drivers.mavlink`);
+  zero whenever the autopilot does not report armed.
+* ``arm()`` / ``disarm()`` -> COMMAND_LONG 400 checked against COMMAND_ACK. ``arm`` raises
+  :class:`core.drivers.LinkError` when refused or unanswered; ``disarm`` never raises (it
+  zeroes thrust at once and records a failed acknowledgement in the thrusters' health).
+* ``armed`` is the autopilot's heartbeat (sysid/compid of the target only).
+* ``health()`` -> {"dvl", "gyro", "depth", "sonar", "attitude", "thrusters"} for the
+  configured devices (depth from the autopilot's SCALED_PRESSURE2 when there is no [depth]).
+"""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+
+from core.drivers import LinkError
+from core.drivers.mavlink import ManualScaling, MavlinkAutopilot, load_signing_key
+from core.linkfile import LinkFile, load_linkfile
+from core.messages import DepthSample, LinkHealth, Sample
+
+
+class HardwareLink:
+    """The vehicle's devices behind the :class:`core.link.Link` protocol.
+
+    Parameters
+    ----------
+    linkfile : LinkFile or path
+        A validated link file, or the path of one.
+    """
+
+    def __init__(self, linkfile: LinkFile | str | Path) -> None:
+        lf = linkfile if isinstance(linkfile, LinkFile) else load_linkfile(linkfile)
+        self.linkfile = lf
+        self.devices: dict[str, object] = {}
+        self.disarm_error = ""
+        try:
+            ap = lf.autopilot
+            key = load_signing_key(ap.signing_key_file) if ap.signing_key_file else None
+            self.autopilot = MavlinkAutopilot(
+                ap.url, sysid=ap.sysid, compid=ap.compid, target_system=ap.target_system,
+                target_component=ap.target_component,
+                scaling=ManualScaling(ap.X_full, ap.Y_full, ap.Z_full, ap.N_full),
+                signing_key=key, manual_hz=ap.manual_hz, ack_timeout_s=ap.ack_timeout_s,
+                rho=ap.rho, p_atm_bar=ap.p_atm_bar)
+            if lf.dvl is not None:
+                from core.drivers.dvl import DvlDriver
+                c = lf.dvl
+                self.devices["dvl"] = DvlDriver(c.port, c.baud, c.format, c.mounting_deg, c.stale_s)
+            if lf.gyro is not None:
+                from core.drivers.gyro import GyroDriver
+                c = lf.gyro
+                self.devices["gyro"] = GyroDriver(c.port, c.baud, c.sign, c.stale_s)
+            if lf.depth is not None:
+                from core.drivers.depth import KellerDepthDriver
+                c = lf.depth
+                self.devices["depth"] = KellerDepthDriver(
+                    c.port, c.baud, address=c.address, echo=c.echo, rho=c.rho, p_atm_bar=c.p_atm_bar,
+                    poll_hz=c.poll_hz, tob1_every=c.tob1_every, stale_s=c.stale_s)
+            if lf.sonar is not None:
+                from core.drivers.sonar import GlfSource, OculusClient
+                c = lf.sonar
+                if c.kind == "oculus":
+                    self.devices["sonar"] = OculusClient(
+                        c.host, c.port, range_m=c.range_m, rate=c.rate, latency_s=c.latency_s,
+                        gain_pct=c.gain_pct, master_mode=c.master_mode, stale_s=c.stale_s)
+                else:
+                    self.devices["sonar"] = GlfSource(c.path, loop=c.loop, stale_s=c.stale_s)
+        except Exception:
+            self.close()  # nothing half-started
+            raise
+
+    # ----------------------------------------------------------------------------- Link
+    def now(self) -> float:
+        """Monotonic clock, s."""
+        return time.monotonic()
+
+    def poll(self) -> list[Sample]:
+        """Every sample decoded since the previous call, from all devices, oldest first."""
+        out: list = []
+        for d in self.devices.values():
+            out.extend(d.drain())
+        ap = self.autopilot.drain()
+        if "depth" in self.devices:  # the Keller is the depth source; ignore the autopilot's
+            ap = [s for s in ap if not isinstance(s, DepthSample)]
+        out.extend(ap)
+        out.sort(key=lambda s: s.t)
+        return out
+
+    def send_tau(self, tau: np.ndarray) -> None:
+        """tau = (X, Y, Z, N), N and N m, shape (4,). Zero thrust unless armed."""
+        tau = np.asarray(tau, dtype=float).reshape(-1)
+        if tau.shape != (4,):
+            raise ValueError(f"send_tau: tau must have shape (4,), got {tau.shape}")
+        if not self.autopilot.armed:
+            tau = np.zeros(4)
+        self.autopilot.send_tau(tau)
+
+    def arm(self) -> None:
+        """Arm the autopilot (COMMAND_LONG 400 + COMMAND_ACK). Raises LinkError on failure."""
+        self.autopilot.arm()
+        self.disarm_error = ""
+
+    def disarm(self) -> None:
+        """Zero thrust at once, then disarm; a missing acknowledgement is recorded, not raised."""
+        try:
+            self.autopilot.send_tau(np.zeros(4))
+            self.autopilot.disarm()
+            self.disarm_error = ""
+        except (LinkError, OSError) as e:
+            self.disarm_error = str(e)
+
+    @property
+    def armed(self) -> bool:
+        return self.autopilot.armed
+
+    def health(self) -> dict[str, LinkHealth]:
+        now = time.monotonic()
+        out = {name: d.health_at(now) for name, d in self.devices.items()}
+        ap = self.autopilot.health(now)
+        thr = ap["thrusters"]
+        if self.disarm_error:
+            thr = LinkHealth(thr.name, thr.rate_hz, thr.age_s, thr.decode_errors, thr.stale,
+                             thr.connected, f"disarm not acknowledged: {self.disarm_error}")
+        att = ap["attitude"]
+        # attitude rides on the autopilot's transport: connected means the autopilot is
+        att = LinkHealth(att.name, att.rate_hz, att.age_s, att.decode_errors, att.stale,
+                         thr.connected, att.detail)
+        out["attitude"] = att
+        if "depth" not in self.devices:
+            d = ap["autopilot_depth"]
+            out["depth"] = LinkHealth("depth", d.rate_hz, d.age_s, d.decode_errors, d.stale,
+                                      thr.connected, "SCALED_PRESSURE2 from the autopilot")
+        out["thrusters"] = thr
+        return out
+
+    def close(self) -> None:
+        """Neutral thrust, then stop every driver (idempotent)."""
+        ap = getattr(self, "autopilot", None)
+        if ap is not None:
+            ap.close()
+        for d in self.devices.values():
+            d.close()
