@@ -1,0 +1,101 @@
+"""GLF reader checked against our own writer (no public GLF sample exists) and the spec."""
+from __future__ import annotations
+
+import struct
+import zipfile
+
+import numpy as np
+import pytest
+
+from core.protocols import DecodeError
+from core.protocols.glf import (
+    COMPRESSION_NONE, GlfStream, decode_glf_record, encode_glf_record, encode_status_record,
+    make_glf_image, read_glf, to_sonar_frame, write_glf,
+)
+
+
+def _images(n=3, n_r=120, n_b=256):
+    rng = np.random.default_rng(5)
+    bearings = np.radians(np.linspace(-60, 60, n_b))
+    return [make_glf_image(rng.integers(0, 256, (n_r, n_b), dtype=np.uint8), bearings, 0.02,
+                           time=1.3e9 + 0.1 * k, sound_speed=1480.0) for k in range(n)]
+
+
+def test_written_file_reads_back_images_bearings_and_range(tmp_path):
+    imgs = _images()
+    p = write_glf(tmp_path / "log.glf", imgs, config={"sonar": "Gemini 720i"}, status_every=1)
+    with zipfile.ZipFile(p) as zf:
+        assert sorted(zf.namelist()) == ["log.cfg", "log.dat"]
+    cfg, back = read_glf(p)
+    assert cfg.root == "GLF" and ("sonar", "Gemini 720i") in cfg.values
+    assert len(back) == 3
+    for a, b in zip(imgs, back):
+        np.testing.assert_array_equal(a.image, b.image)
+        np.testing.assert_array_equal(a.bearings, b.bearings)
+        assert b.time == a.time and b.sound_speed == pytest.approx(1480.0)
+    b = back[0]
+    assert b.modulation_frequency == 37000  # 1480 / (2 * 0.02)
+    assert b.range_m == pytest.approx(120 * 0.02) and b.bin_m == pytest.approx(0.02)
+    f = to_sonar_frame(b, t=7.0)
+    assert f.source == "glf" and f.image.shape == (120, 256) and f.bin_m == pytest.approx(0.02)
+    assert f.range_max == pytest.approx(2.4)
+    assert b.datetime.year == 2021
+
+
+def test_range_formula_with_compression_code():
+    img = make_glf_image(np.zeros((100, 4), np.uint8), np.radians([-3, -1, 1, 3]), 0.05)
+    rec = encode_glf_record(img)
+    # set range_compression = 0x22 (explicit factor 2): comp cancels in the spec formula
+    body_rc = 21 + 6 + 8
+    rec2 = rec[:body_rc] + struct.pack("<H", 0x22) + rec[body_rc + 2:]
+    b, _ = decode_glf_record(rec2)
+    assert b.range_compression == 0x22 and b.compression_factor == 2
+    assert b.range_m == pytest.approx((100 / 2) * (1500 / 2) / (15000 / 2))
+
+
+def test_descending_bearing_table_is_flipped_into_increasing_columns():
+    im = np.arange(12, dtype=np.uint8).reshape(3, 4)
+    b, _ = decode_glf_record(encode_glf_record(make_glf_image(im, np.radians([3, 1, -1, -3]), 0.1)))
+    f = to_sonar_frame(b, 0.0)
+    assert np.all(np.diff(f.bearings) > 0)
+    np.testing.assert_array_equal(f.image, im[:, ::-1])
+
+
+def test_uncompressed_image_and_status_records_are_skipped():
+    img = make_glf_image(np.full((10, 8), 7, np.uint8), np.linspace(-1, 1, 8), 0.1, compression=COMPRESSION_NONE)
+    data = encode_status_record(0.0, payload=b"\x01" * 30) + encode_glf_record(img)
+    s = GlfStream()
+    out = []
+    for i in range(len(data)):
+        out += s.feed(data[i:i + 1])
+    assert len(out) == 1 and out[0].image[0, 0] == 7 and s.ignored == 1 and s.errors == 0
+
+
+def test_stream_resyncs_after_garbage_and_a_corrupted_record():
+    a, b, c = (encode_glf_record(x) for x in _images(3, n_r=20, n_b=16))
+    bad = bytearray(b)
+    bad[-1] ^= 0xFF  # end tag broken
+    s = GlfStream()
+    out = s.feed(b"xx*\x00" + a + bytes(bad) + c)
+    assert len(out) == 2 and s.errors >= 2
+    assert s.skipped_bytes >= 4 + len(bad)
+
+
+def test_bad_records_name_offset_and_problem(tmp_path):
+    rec = bytearray(encode_glf_record(_images(1, 10, 8)[0]))
+    with pytest.raises(DecodeError, match="expected '\\*' \\(2A\\), got 2B"):
+        decode_glf_record(b"+" + bytes(rec[1:]))
+    bad = bytearray(rec)
+    bad[23:25] = b"\x00\x00"
+    with pytest.raises(DecodeError, match="magic at offset 23: expected EFEF, got 0000"):
+        decode_glf_record(bytes(bad))
+    with pytest.raises(DecodeError, match="runs past the data end"):
+        decode_glf_record(bytes(rec[:-5]))
+    p = tmp_path / "x.glf"
+    p.write_bytes(b"not a zip")
+    with pytest.raises(DecodeError, match="x.glf: not a GLF file"):
+        read_glf(p)
+    with zipfile.ZipFile(tmp_path / "y.glf", "w") as zf:
+        zf.writestr("y.dat", bytes(rec) + b"junk")
+    with pytest.raises(DecodeError, match=rf"y.glf:y.dat: GLF record at offset {len(rec)}: .*need the 21-byte header"):
+        read_glf(tmp_path / "y.glf")
