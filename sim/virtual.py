@@ -19,6 +19,7 @@ import errno
 import socket
 import math
 import os
+import sys
 import threading
 import time
 import tty
@@ -486,3 +487,323 @@ class OculusServer:
         self.sock.close()
         for th in self._threads:
             th.join(1.0)
+
+
+# ---------------------------------------------------------------------------------------------
+# DSP-3000 and DVL streams
+
+
+class Dsp3000Device:
+    """A KVH DSP-3000 (100 Hz ASCII) on a pty: one 21-byte record every 1/rate_hz.
+
+    Honours the host commands (PROTOCOLS.md §2): ``R`` rate (deg/s, averaged over the
+    record interval, the power-up default), ``A`` incremental angle since the last record
+    (deg), ``P`` integrated angle mod 360 (deg), ``Z`` zero the integrated angle.
+    """
+
+    def __init__(self, dev: PtyDevice, rate_hz: float = 100.0) -> None:
+        from core.protocols import dsp3000 as D
+        self.D = D
+        self.dev = dev
+        self.period = 1.0 / rate_hz
+        self.mode = "R"
+        self.commands: list[str] = []
+        self.records = 0
+        self._angle_deg = 0.0  # integrated since the last Z
+        self._acc = 0.0  # sum of r * dt since the last record, deg
+        self._acc_t = 0.0
+        self._last_r = 0.0
+        self._next_t: float | None = None
+
+    def _read_commands(self) -> None:
+        data = self.dev.read()
+        if not data:
+            return
+        try:
+            cmds = self.D.decode_commands(data)
+        except Exception:  # noqa: BLE001 - line noise: a real gyro ignores it
+            return
+        for c in cmds:
+            self.commands.append(c)
+            if c == "Z":
+                self._angle_deg = 0.0
+            else:
+                self.mode = c
+
+    def feed(self, r: float, dt: float, sim_t: float) -> None:
+        """Integrate the true/noisy yaw rate r (rad/s) over dt (s) of simulated time, and emit
+        the records that fall due by ``sim_t``."""
+        if self._next_t is None:
+            self._next_t = sim_t
+        self._read_commands()
+        deg = math.degrees(r) * dt
+        self._acc += deg
+        self._acc_t += dt
+        self._angle_deg += deg
+        self._last_r = math.degrees(r)
+        while sim_t + 1e-9 >= self._next_t:
+            if self.mode == "R":
+                v = self._acc / self._acc_t if self._acc_t > 0 else self._last_r
+            elif self.mode == "A":
+                v = self._acc
+            else:
+                v = (self._angle_deg + 180.0) % 360.0 - 180.0 if self.mode == "P" else 0.0
+            self._acc = 0.0
+            self._acc_t = 0.0
+            self.dev.write(self.D.encode_dsp3000(v, True))
+            self.records += 1
+            self._next_t += self.period
+
+
+# ---------------------------------------------------------------------------------------------
+# The whole vehicle
+
+
+class VirtualVehicle:
+    """The simulator, paced to the wall clock, behind every device's real wire format.
+
+    Parameters
+    ----------
+    scenario : str
+        Scenario name or TOML path (``sim.scenario.load_scenario``).
+    run_dir : path
+        Where the pty symlinks and the link file go.
+    speed : float
+        Simulated seconds per wall second (1 = real time; device rates scale with it, so the
+        core's arrival-time stamps are only faithful at 1).
+    seed : int or None
+        Overrides the scenario's seed.
+    keller_echo : bool
+        The virtual RS-485 converter echoes requests (and the link file says so).
+    signing_key : bytes or None
+        MAVLink 2 signing on the autopilot link.
+    dvl_hz, gyro_hz : float
+        Output rates of the DVL (PD0 ensembles) and the DSP-3000.
+    step_s : float
+        Simulation step per pacing tick, s (the simulator's own physics dt must divide it).
+    """
+
+    def __init__(self, scenario: str = "paper-calm", run_dir: str | os.PathLike | None = None, *,
+                 speed: float = 1.0, seed: int | None = None, keller_echo: bool = False,
+                 signing_key: bytes | None = None, signing_key_file: str = "",
+                 dvl_hz: float = 5.0, gyro_hz: float = 100.0, step_s: float = 0.01,
+                 rho: float = 1000.0, p_atm_bar: float = 1.01325) -> None:
+        import tempfile
+
+        from core.drivers.mavlink import ManualScaling
+        from sim.scenario import build, load_scenario
+
+        if not 0 < speed <= 20:
+            raise ValueError(f"vehicle: speed must be in (0, 20], got {speed!r}")
+        self.scenario = load_scenario(scenario)
+        self.simulator, self.simlink, self.engine_config = build(self.scenario, seed)
+        self.params = getattr(self.simulator, "params", None)
+        self.run_dir = Path(run_dir or tempfile.mkdtemp(prefix="sonarservo-vehicle-"))
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        self.speed = float(speed)
+        self.step_s = float(step_s)
+        self.rho, self.p_atm_bar = rho, p_atm_bar
+        self.dvl_period = 1.0 / dvl_hz
+        self.keller_echo = keller_echo
+        self.signing_key_file = signing_key_file
+        tau_max = (40.0, 20.0, 40.0, 8.0)
+        if isinstance(self.params, dict) and "tau_max" in self.params:
+            tau_max = tuple(float(v) for v in self.params["tau_max"])
+        self.scaling = ManualScaling(*tau_max)
+        # devices
+        self.dvl_dev = PtyDevice(self.run_dir / "dvl")
+        self.gyro_dev = PtyDevice(self.run_dir / "gyro")
+        self.depth_dev = PtyDevice(self.run_dir / "depth")
+        self.gyro = Dsp3000Device(self.gyro_dev, gyro_hz)
+        self.keller = KellerSlave(self.depth_dev, self._p1_bar, lambda: 15.0, echo=keller_echo)
+        self.sonar = OculusServer("127.0.0.1", 0)
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        s.bind(("127.0.0.1", 0))
+        self.mav_port = s.getsockname()[1]
+        s.close()
+        self.mav = MavlinkVehicle(f"udpout:127.0.0.1:{self.mav_port}", scaling=self.scaling,
+                                  signing_key=signing_key, p_atm_bar=p_atm_bar, rho=rho)
+        # state shared with the devices
+        self.depth = float(self.scenario.z0)
+        self.attitude = (0.0, 0.0, 0.0)
+        self.rates = (0.0, 0.0, 0.0)
+        self.dvl_last = None
+        self.truth = None  # latest WallTruth from a rendered frame, with its sim time
+        self.truth_log: list[tuple[float, float, float]] = []  # (wall t, x, psi)
+        self.dvl_ensembles = 0
+        self.frames_rendered = 0
+        self.sim_t = 0.0
+        self._next_dvl = 0.0
+        self._next_att = 0.0
+        self._ens = 0
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self.sonar_latency_s = float(getattr(getattr(self.simulator, "sonar", None), "latency_s", 0.0) or 0.0)
+
+    # ------------------------------------------------------------------ device feeds
+    def _p1_bar(self) -> float:
+        return self.p_atm_bar + self.rho * 9.80665 * self.depth / 1e5
+
+    def _emit_dvl(self, sample) -> None:
+        from datetime import datetime, timezone
+
+        from core.protocols.pd0 import build_ensemble, encode_pd0
+        self._ens += 1
+        alt = sample.altitude if math.isfinite(sample.altitude) else 2.0
+        ens = build_ensemble(ensemble_number=self._ens, time=datetime.now(timezone.utc),
+                             u=sample.u if sample.valid else 0.0, v=sample.v if sample.valid else 0.0,
+                             w=sample.w if sample.valid else 0.0, ranges_m=alt, valid=sample.valid,
+                             heading=self.attitude[2], pitch=self.attitude[1], roll=self.attitude[0],
+                             depth=self.depth)
+        self.dvl_dev.write(encode_pd0(ens))
+        self.dvl_ensembles += 1
+
+    def _handle_samples(self, samples, dt: float) -> None:
+        from core.messages import (AttitudeSample, DepthSample, DvlSample, GyroSample,
+                                   SonarFrame)
+        gyro_r = None
+        for s in samples:
+            if isinstance(s, GyroSample):
+                if s.valid:
+                    gyro_r = s.r
+            elif isinstance(s, DvlSample):
+                self.dvl_last = s
+            elif isinstance(s, DepthSample):
+                self.depth = s.z
+            elif isinstance(s, AttitudeSample):
+                self.attitude = (s.phi, s.theta, s.psi)
+            elif isinstance(s, SonarFrame):
+                self.frames_rendered += 1
+                if s.truth is not None:
+                    self.truth = s.truth
+                    self.truth_log.append((time.monotonic(), s.truth.x, s.truth.psi))
+                self.sonar.serve(s)
+        if gyro_r is not None:
+            self.rates = (0.0, 0.0, gyro_r)
+        self.gyro.feed(self.rates[2], dt, self.sim_t)
+        if self.sim_t + 1e-9 >= self._next_dvl and self.dvl_last is not None:
+            self._emit_dvl(self.dvl_last)
+            self._next_dvl += self.dvl_period
+        if self.sim_t + 1e-9 >= self._next_att:
+            self.mav.publish(*self.attitude, *self.rates, self.depth)
+            self._next_att += 0.1  # ATTITUDE and SCALED_PRESSURE2 at 10 Hz
+
+    def step(self) -> None:
+        """One pacing tick: thrust from the autopilot, advance, serve the devices."""
+        if self.mav.armed and not self.simlink.armed:
+            self.simlink.arm()
+        elif not self.mav.armed and self.simlink.armed:
+            self.simlink.disarm()
+        self.simlink.send_tau(self.mav.tau())
+        self.simlink.advance(self.step_s)
+        self.sim_t += self.step_s
+        self._handle_samples(self.simlink.poll(), self.step_s)
+
+    def run(self, duration_s: float | None = None) -> None:
+        """Run paced to the wall clock until :meth:`stop` (or ``duration_s`` wall seconds)."""
+        t0 = time.monotonic()
+        k = 0
+        while not self._stop.is_set():
+            now = time.monotonic()
+            if duration_s is not None and now - t0 >= duration_s:
+                break
+            due = int((now - t0) * self.speed / self.step_s)
+            n = 0
+            while k < due and n < 50:  # catch up, but never spiral
+                self.step()
+                k += 1
+                n += 1
+            if k < due:
+                k = due  # fell more than 0.5 s behind: drop the backlog rather than burst
+            self._stop.wait(max(0.0, t0 + (k + 1) * self.step_s / self.speed - time.monotonic()))
+
+    def start(self) -> "VirtualVehicle":
+        self._thread = threading.Thread(target=self.run, name="virtual-vehicle", daemon=True)
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(2.0)
+
+    def close(self) -> None:
+        self.stop()
+        self.mav.close()
+        self.sonar.close()
+        self.keller.close()
+        for d in (self.dvl_dev, self.gyro_dev, self.depth_dev):
+            d.close()
+
+    # ------------------------------------------------------------------ link file
+    def linkfile(self):
+        from core.linkfile import (AutopilotConfig, DepthConfig, DvlConfig, GyroConfig, LinkFile,
+                                   SonarConfig)
+        sc = self.scenario.sonar
+        rate = float(sc.get("rate_hz", 2.0))
+        return LinkFile(
+            dvl=DvlConfig(port=str(self.run_dir / "dvl"), format="pd0", baud=115200, stale_s=1.0),
+            gyro=GyroConfig(port=str(self.run_dir / "gyro"), baud=38400, sign=1.0, stale_s=0.1),
+            depth=DepthConfig(port=str(self.run_dir / "depth"), baud=9600, address=1,
+                              echo=self.keller_echo, rho=self.rho, p_atm_bar=self.p_atm_bar,
+                              poll_hz=10.0, stale_s=0.5),
+            sonar=SonarConfig(kind="oculus", host="127.0.0.1", port=self.sonar.port,
+                              range_m=float(sc.get("range_m", 8.0)), rate=rate if rate in (2.0, 5.0, 10.0) else 2.0,
+                              latency_s=self.sonar_latency_s, stale_s=2.0),
+            autopilot=AutopilotConfig(url=f"udpin:127.0.0.1:{self.mav_port}", X_full=self.scaling.X_full,
+                                      Y_full=self.scaling.Y_full, Z_full=self.scaling.Z_full,
+                                      N_full=self.scaling.N_full, rho=self.rho, p_atm_bar=self.p_atm_bar,
+                                      signing_key_file=self.signing_key_file))
+
+    def write_linkfile(self, path: str | os.PathLike) -> Path:
+        from core.linkfile import dump_linkfile
+        path = Path(path)
+        tmp = path.with_name(path.name + ".tmp")
+        tmp.write_text(dump_linkfile(self.linkfile()))
+        os.replace(tmp, path)
+        return path
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``sonarservo vehicle [SCENARIO] --link-out LINK.toml [--speed S] [--seed N]``."""
+    import argparse
+    import signal
+
+    ap = argparse.ArgumentParser(prog="sonarservo vehicle",
+                                 description="Run a virtual vehicle that serves the real device "
+                                             "protocols on loopback (ptys, TCP, UDP).")
+    ap.add_argument("scenario", nargs="?", default="paper-calm", help="scenario name or TOML (default paper-calm)")
+    ap.add_argument("--link-out", required=True, help="write the link file for the core here")
+    ap.add_argument("--speed", type=float, default=1.0, help="simulated seconds per wall second (default 1)")
+    ap.add_argument("--seed", type=int, default=None, help="override the scenario's seed")
+    ap.add_argument("--run-dir", default=None, help="folder for the pty links (default: a temp folder)")
+    ap.add_argument("--keller-echo", action="store_true", help="echo Keller requests like a K-114 converter")
+    ap.add_argument("--signing-key", default=None, help="32-byte MAVLink 2 signing key file (both ends)")
+    ap.add_argument("--duration", type=float, default=None, help="stop after this many wall seconds")
+    a = ap.parse_args(argv)
+    key = None
+    key_file = ""
+    if a.signing_key:
+        from core.drivers.mavlink import load_signing_key
+        try:
+            key = load_signing_key(a.signing_key)
+        except (OSError, ValueError) as e:
+            print(f"sonarservo vehicle: {e}", file=sys.stderr)
+            return 2
+        key_file = str(Path(a.signing_key).resolve())
+    try:
+        veh = VirtualVehicle(a.scenario, a.run_dir, speed=a.speed, seed=a.seed, keller_echo=a.keller_echo,
+                             signing_key=key, signing_key_file=key_file)
+    except (ValueError, OSError) as e:
+        print(f"sonarservo vehicle: {e}", file=sys.stderr)
+        return 2
+    out = veh.write_linkfile(a.link_out)
+    print(f"sonarservo vehicle: scenario {veh.scenario.name}, link file {out}", flush=True)
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: (stop.set(), veh._stop.set()))
+    try:
+        veh.run(a.duration)
+    finally:
+        veh.close()
+    return 0

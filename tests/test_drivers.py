@@ -410,3 +410,22 @@ def test_dvl_pd6_lines_split_and_a_corrupt_line(tmp_path):
     finally:
         drv.close()
         dev.close()
+
+
+def test_glf_source_replays_at_recorded_spacing(tmp_path):
+    from core.drivers.sonar import GlfSource
+    from core.protocols.glf import make_glf_image, write_glf
+    fr = synthetic_frame(range_start=0.0)
+    times = [1000.0, 1000.25, 1000.5, 1001.0]
+    imgs = [make_glf_image(fr.image, fr.bearings, 0.02, time=t) for t in times]
+    path = write_glf(tmp_path / "log.glf", imgs, status_every=2)
+    src = GlfSource(str(path))
+    try:
+        assert wait_for(lambda: src.frames == 4, 3.0)
+        got = src.drain()
+        np.testing.assert_allclose(np.diff([f.t for f in got]), np.diff(times), atol=0.03)
+        assert got[0].source == "glf" and got[0].n_bins == 400
+        assert wait_for(lambda: not src.health_at(time.monotonic()).connected, 0.5)
+        assert src.health.detail == "end of log"
+    finally:
+        src.close()

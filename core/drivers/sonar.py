@@ -12,7 +12,6 @@ GLF (Gemini logs, PROTOCOLS.md §4.1): frames are replayed at their recorded spa
 """
 from __future__ import annotations
 
-import importlib
 import socket
 import threading
 import time
@@ -153,13 +152,11 @@ class GlfSource:
     name = "sonar"
 
     def __init__(self, path: str, loop: bool = False, stale_s: float = 2.0) -> None:
-        try:
-            glf = importlib.import_module("core.protocols.glf")
-        except ImportError as e:
-            raise ValueError(f"sonar: GLF replay needs core.protocols.glf ({e})") from e
-        self.frames_in = glf.read_glf_frames(path)  # list[(t_log_s, SonarFrame)]
-        if not self.frames_in:
+        from core.protocols.glf import read_glf, to_sonar_frame as glf_frame
+        _, images = read_glf(path)
+        if not images:
             raise ValueError(f"sonar: {path} holds no image records")
+        self.frames_in = [(img.time, glf_frame(img, img.time)) for img in images]
         self.loop = loop
         self.health = HealthTracker(self.name, stale_s)
         self.health.set_connected(True, f"replaying {path}")
