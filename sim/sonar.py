@@ -1,0 +1,655 @@
+"""Imaging-sonar frame rendering: a forward-looking multibeam (Tritech Gemini 720i-like).
+
+The model follows VEHICLE.md §6. Per frame:
+
+1. **Geometry.** Every beam (``n_beams`` over ``fov_deg``, bearing positive to starboard,
+   increasing with the column) is sampled by ``n_elevation_rays`` rays across the vertical
+   aperture. Each ray is intersected with every wall of the world (vertical planes; a
+   finite segment is hit only between its ends; walls reach from the surface to the floor),
+   the floor plane, the free surface and every :class:`sim.world.Post` (vertical cylinder).
+   The nearest hit wins, so a nearer wall or post shadows what lies behind it.
+2. **Backscatter.** Each hit returns ``reflectivity * cos(incidence)**n * w(e)`` where
+   ``cos(incidence) = |n . d|`` and ``w(e) = sinc^2(0.884 pi sin(e) / BW)`` is the elevation
+   pattern (-3 dB at the aperture edges). The transmitted pulse is one bin long: the echo
+   of a hit at range ``r`` fills ``[r, r + bin_m]`` and is shared between the two bins it
+   overlaps. Hits are accumulated per (bin, beam) with ``np.bincount``, divided by the
+   number of elevation rays. There is no spreading loss (the sonar's TVG keeps the image
+   about flat in range).
+3. **Fixed returns.** Receiver background (mean ``background_level``), the transducer
+   ring-down ``ringdown_level * exp(-3 (r - range_start) / ringdown_length)`` and fixed
+   bright bins where the vehicle's own structure is in view (:class:`BodyReturn`).
+4. **Clutter.** With probability ``fish_probability`` per frame and slot (``max_fish``
+   slots), a small bright blob (a fish) nearer than the first hit of its beam.
+5. **Speckle.** The mean intensity is multiplied by Exp(1) (single look: Rayleigh amplitude)
+   or Gamma(L, 1/L). Signal and noise add in intensity before the speckle, as for fully
+   developed speckle of a diffuse target in circular Gaussian noise.
+6. **Beam overlap** (adjacent beams share ~2/3 of their speckle, as measured on the real
+   Oculus ping in ``shared/data/sonar``): a [1, 2, 1] / 4 kernel across beams; optional 5x5
+   Gaussian blur (Stonefish); then log 8-bit quantisation over ``[db_min, db_max]`` dB.
+
+Intensities are relative: a square-on wall of reflectivity 1 at ``reference_range`` peaks
+at a mean of 1 (0 dB) before speckle.
+
+Range bias (kept on purpose, VEHICLE.md §6): rays across the vertical aperture meet a wall
+at slant range ``r0 / cos(e)`` and the one-bin pulse puts the echo centroid ``bin_m / 2``
+beyond the hit; a wall at 2.5 m with 500 bins over 0.3-8 m reads about +1.7 cm long.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+from typing import Any
+
+import cv2
+import numpy as np
+
+from core.messages import SonarFrame, WallTruth
+from sim.world import World
+
+__all__ = ["BodyReturn", "SonarConfig", "SonarRenderer", "sonar_rotation"]
+
+
+@dataclass(frozen=True, slots=True)
+class BodyReturn:
+    """A fixed bright patch in the image where the vehicle's own structure is in view.
+
+    Attributes
+    ----------
+    range_m : float
+        Range of the structure from the sonar head, m.
+    bearing_min_deg, bearing_max_deg : float
+        Bearing span it covers, degrees (positive to starboard).
+    level : float
+        Mean intensity relative to a square-on wall (1.0).
+    thickness_m : float
+        Radial extent, m.
+    """
+
+    range_m: float
+    bearing_min_deg: float
+    bearing_max_deg: float
+    level: float = 1.5
+    thickness_m: float = 0.03
+
+
+def _default_body_returns() -> tuple[BodyReturn, ...]:
+    # Thruster guards / frame tubes at the edges of the fan, just beyond the ring-down
+    # (an assumption for a Nessie-like frame: the paper only says short ranges are body).
+    return (BodyReturn(0.45, -60.0, -47.0), BodyReturn(0.45, 47.0, 60.0))
+
+
+@dataclass(frozen=True, slots=True)
+class SonarConfig:
+    """Imaging sonar parameters. Defaults: Gemini 720i as used in the paper (VEHICLE.md §6).
+
+    Attributes
+    ----------
+    n_beams : int
+        Number of beams (256).
+    fov_deg : float
+        Horizontal field of view, degrees (120); beams equally spaced, first and last beam
+        at -fov/2 and +fov/2.
+    vertical_aperture_deg : float
+        Vertical beam width between the -3 dB points, degrees (20; uncertain for this head).
+    n_elevation_rays : int
+        Rays per beam across the vertical aperture (16).
+    tilt_deg : float
+        Mounting tilt of the head, degrees, positive pitched *down* towards the floor (0).
+    range_start : float
+        Near edge of bin 0, m (0.3).
+    range_max : float
+        Far range, m (8.0; Gemini 720i up to 120 m). The last bin may end up to one bin past it.
+    bin_m : float
+        Range bin size, m (0.0154: 500 bins over 0.3-8 m; the Gemini's raw 120 bins/m is
+        ``1/120``).
+    rate_hz : float
+        Ping rate, Hz (2, as in the paper; at most 30).
+    latency_s : float
+        Delay from capture to delivery, s (0.2).
+    cos_exponent : float
+        n in the cos^n(incidence) backscatter law (1: Stonefish; 2: Lambert / DAVE).
+    reference_range : float
+        Range at which a square-on wall of reflectivity 1 peaks at intensity 1, m (2.5).
+    floor_reflectivity, surface_reflectivity : float
+        Backscatter strength of the floor and of the free surface seen from below (1.0, 0.5).
+        At 20 deg grazing a floor of 1.0 is about 20 dB below a square-on wall per bin
+        (its echo spreads over many bins), as the ensonified areas say.
+    speckle_looks : int
+        1: Exp(1) speckle; L > 1: Gamma(L, 1/L); 0: no speckle (the mean image).
+    speckle_pool : bool
+        True: bins that hold a ray hit get fresh speckle every frame (up to ``2 n_rays``
+        values) and all other bins take theirs from a pre-drawn pool at a random offset
+        (fast); False: fresh speckle for every pixel (about 3x slower, for statistics).
+    background_level : float
+        Mean receiver-noise intensity (0.001, -30 dB re a square-on wall: with the default
+        window about 45/255, like the far field of the real Oculus ping). Must be > 0.
+    ringdown_level : float
+        Transducer ring-down intensity at ``range_start`` (0.05: 17 dB over the background,
+        into it after 0.45 m; the prototype's 0.6 over 0.04).
+    ringdown_length : float
+        Ring-down length, m (0.35): exp(-3 (r - range_start) / ringdown_length).
+    body_returns : tuple of BodyReturn
+        Fixed bright bins of the vehicle's own structure.
+    fish_probability : float
+        Probability per frame and clutter slot that a fish is in view (0.05).
+    max_fish : int
+        Clutter slots per frame (3).
+    fish_level : float
+        Mean peak intensity of a fish (0.3, about -5 dB re a wall).
+    beam_overlap : bool
+        Share speckle between adjacent beams with a [1, 2, 1] / 4 kernel (True).
+    blur : bool
+        Apply a 5x5 Gaussian blur to the intensity before quantisation (False).
+    db_min, db_max : float
+        Intensity in dB mapped to 8-bit levels 0 and 255 (-38, 4): a square-on wall reads
+        about 215 and its speckle peaks saturate, a floor at 20 deg grazing about 100,
+        as in real tank images.
+    """
+
+    n_beams: int = 256
+    fov_deg: float = 120.0
+    vertical_aperture_deg: float = 20.0
+    n_elevation_rays: int = 16
+    tilt_deg: float = 0.0
+    range_start: float = 0.3
+    range_max: float = 8.0
+    bin_m: float = 0.0154
+    rate_hz: float = 2.0
+    latency_s: float = 0.2
+    cos_exponent: float = 1.0
+    reference_range: float = 2.5
+    floor_reflectivity: float = 1.0
+    surface_reflectivity: float = 0.5
+    speckle_looks: int = 1
+    speckle_pool: bool = True
+    background_level: float = 0.001
+    ringdown_level: float = 0.05
+    ringdown_length: float = 0.35
+    body_returns: tuple[BodyReturn, ...] = _default_body_returns()
+    fish_probability: float = 0.05
+    max_fish: int = 3
+    fish_level: float = 0.3
+    beam_overlap: bool = True
+    blur: bool = False
+    db_min: float = -38.0
+    db_max: float = 4.0
+
+    def __post_init__(self) -> None:
+        def bad(name: str, why: str) -> ValueError:
+            return ValueError(f"SonarConfig.{name}: {getattr(self, name)!r} {why}")
+
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if f.name == "body_returns":
+                continue
+            if isinstance(v, bool):
+                if f.type not in ("bool", bool):
+                    raise bad(f.name, "must be a number, not a bool")
+                continue
+            if f.type in ("bool", bool):
+                raise bad(f.name, "must be true or false")
+            if not isinstance(v, (int, float, np.integer, np.floating)) or not math.isfinite(v):
+                raise bad(f.name, "is not a finite number")
+            if f.type in ("int", int):
+                if int(v) != v:
+                    raise bad(f.name, "must be an integer")
+                object.__setattr__(self, f.name, int(v))
+        if self.n_beams < 2 or self.n_beams > 4096:
+            raise bad("n_beams", "must be in 2..4096")
+        if not 0.0 < self.fov_deg < 180.0:
+            raise bad("fov_deg", "must be in (0, 180) degrees")
+        if not 0.0 < self.vertical_aperture_deg < 90.0:
+            raise bad("vertical_aperture_deg", "must be in (0, 90) degrees")
+        if not 1 <= self.n_elevation_rays <= 256:
+            raise bad("n_elevation_rays", "must be in 1..256")
+        if not -90.0 < self.tilt_deg < 90.0:
+            raise bad("tilt_deg", "must be in (-90, 90) degrees")
+        if self.range_start < 0.0:
+            raise bad("range_start", "must be >= 0 m")
+        if self.range_max <= self.range_start:
+            raise bad("range_max", f"must exceed range_start ({self.range_start} m)")
+        if self.range_max > 120.0:
+            raise bad("range_max", "must be <= 120 m (Gemini 720i maximum)")
+        if self.bin_m <= 0.0:
+            raise bad("bin_m", "must be > 0 m")
+        n = self.n_bins
+        if n > 16384:
+            raise bad("bin_m", f"gives {n} bins over {self.range_start}-{self.range_max} m (max 16384)")
+        if not 0.0 < self.rate_hz <= 30.0:
+            raise bad("rate_hz", "must be in (0, 30] Hz")
+        if self.latency_s < 0.0:
+            raise bad("latency_s", "must be >= 0 s")
+        if self.cos_exponent < 0.0:
+            raise bad("cos_exponent", "must be >= 0")
+        if self.reference_range <= 0.0:
+            raise bad("reference_range", "must be > 0 m")
+        for name in ("floor_reflectivity", "surface_reflectivity", "ringdown_level", "fish_level"):
+            if getattr(self, name) < 0.0:
+                raise bad(name, "must be >= 0")
+        if not 0 <= self.speckle_looks <= 64:
+            raise bad("speckle_looks", "must be in 0..64 (0 = no speckle)")
+        if self.background_level <= 0.0:
+            raise bad("background_level", "must be > 0 (a receiver always has noise)")
+        if self.ringdown_length <= 0.0:
+            raise bad("ringdown_length", "must be > 0 m")
+        if not 0.0 <= self.fish_probability <= 1.0:
+            raise bad("fish_probability", "must be in [0, 1]")
+        if not 0 <= self.max_fish <= 64:
+            raise bad("max_fish", "must be in 0..64")
+        if self.db_max <= self.db_min:
+            raise bad("db_max", f"must exceed db_min ({self.db_min} dB)")
+        if not isinstance(self.body_returns, tuple) or not all(
+                isinstance(b, BodyReturn) for b in self.body_returns):
+            raise bad("body_returns", "must be a tuple of BodyReturn")
+        for i, b in enumerate(self.body_returns):
+            vals = (b.range_m, b.bearing_min_deg, b.bearing_max_deg, b.level, b.thickness_m)
+            if not all(isinstance(x, (int, float)) and math.isfinite(x) for x in vals):
+                raise bad("body_returns", f"entry {i} has a non-finite value")
+            if b.range_m <= 0 or b.thickness_m <= 0 or b.level < 0 or b.bearing_max_deg < b.bearing_min_deg:
+                raise bad("body_returns", f"entry {i} needs range_m > 0, thickness_m > 0, "
+                                          "level >= 0, bearing_min_deg <= bearing_max_deg")
+
+    @property
+    def n_bins(self) -> int:
+        """Number of range bins: enough to reach ``range_max``."""
+        return max(1, math.ceil((self.range_max - self.range_start) / self.bin_m - 1e-9))
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> "SonarConfig":
+        """Build from a plain mapping (scenario TOML table); unknown keys are an error.
+
+        ``body_returns`` may be a list of mappings with the :class:`BodyReturn` fields.
+        """
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(d) - known)
+        if unknown:
+            raise ValueError(f"SonarConfig: unknown key(s) {', '.join(unknown)}")
+        kw = dict(d)
+        if "body_returns" in kw:
+            try:
+                kw["body_returns"] = tuple(b if isinstance(b, BodyReturn) else BodyReturn(**b)
+                                           for b in kw["body_returns"])
+            except TypeError as e:
+                raise ValueError(f"SonarConfig.body_returns: {e}") from None
+        return cls(**kw)
+
+
+def sonar_rotation(phi: float, theta: float, psi: float) -> np.ndarray:
+    """Rotation from the sonar head frame to NED, ZYX Euler (Fossen's J1 rotation).
+
+    Parameters
+    ----------
+    phi, theta, psi : float
+        Roll, pitch, yaw of the head, rad.
+
+    Returns
+    -------
+    ndarray, shape (3, 3)
+        R = Rz(psi) Ry(theta) Rx(phi).
+    """
+    cf, sf = math.cos(phi), math.sin(phi)
+    ct, st = math.cos(theta), math.sin(theta)
+    cp, sp = math.cos(psi), math.sin(psi)
+    return np.array([
+        [cp * ct, -sp * cf + cp * st * sf, sp * sf + cp * cf * st],
+        [sp * ct, cp * cf + sf * st * sp, -cp * sf + st * sp * cf],
+        [-st, ct * sf, ct * cf],
+    ])
+
+
+def _elevation_pattern(e: np.ndarray, bw: float) -> np.ndarray:
+    """sinc^2 elevation pattern, -3 dB at +-bw/2 (VEHICLE.md §6); e and bw in rad."""
+    x = 0.884 * math.pi * np.sin(e) / bw
+    return np.sinc(x / math.pi) ** 2  # np.sinc(y) = sin(pi y)/(pi y)
+
+
+class SonarRenderer:
+    """Render :class:`core.messages.SonarFrame` images of a :class:`sim.world.World`.
+
+    Parameters
+    ----------
+    config : SonarConfig or None
+        Sonar parameters (defaults if None).
+    rng : numpy.random.Generator
+        Parent generator. Two child streams are spawned from it in this order: speckle,
+        clutter. Each frame draws a fixed amount from each (``2 n_rays`` speckle values
+        plus one pool offset with the pool, or one per pixel without; ``max_fish x 6`` clutter uniforms) so the
+        streams stay aligned.
+
+    Notes
+    -----
+    A renderer keeps scratch buffers between frames: use one renderer per thread.
+    """
+
+    _MAX_SPLAT = 256  # sub-samples per ray for returns spread over many bins (floor, surface)
+
+    def __init__(self, config: SonarConfig | None, rng: np.random.Generator) -> None:
+        if not isinstance(rng, np.random.Generator):
+            raise ValueError(f"SonarRenderer.rng: expected numpy.random.Generator, got {type(rng).__name__}")
+        self.config = cfg = config if config is not None else SonarConfig()
+        if not isinstance(cfg, SonarConfig):
+            raise ValueError(f"SonarRenderer.config: expected SonarConfig, got {type(cfg).__name__}")
+        self._rng_speckle, self._rng_clutter = rng.spawn(2)
+        nb, ne, nr = cfg.n_beams, cfg.n_elevation_rays, cfg.n_bins
+        self.n_bins, self.n_beams = nr, nb
+        self.n_rays = nb * ne
+        half = math.radians(cfg.fov_deg) / 2.0
+        bearings = np.linspace(-half, half, nb)
+        bearings.flags.writeable = False
+        self.bearings = bearings
+        bw = math.radians(cfg.vertical_aperture_deg)
+        self._de = bw / ne
+        elev = -bw / 2.0 + (np.arange(ne) + 0.5) * self._de  # up positive
+        self._elev = elev
+        b = np.repeat(bearings, ne)            # ray i = beam * ne + j
+        e = np.tile(elev, nb)
+        dirs = np.stack([np.cos(e) * np.cos(b), np.cos(e) * np.sin(b), -np.sin(e)])
+        ddirs = np.stack([-np.sin(e) * np.cos(b), -np.sin(e) * np.sin(b), -np.cos(e)])
+        tilt = sonar_rotation(0.0, -math.radians(cfg.tilt_deg), 0.0)  # pitched down
+        self._dirs = tilt @ dirs               # (3, n_rays), head frame
+        self._ddirs = tilt @ ddirs             # d(dirs)/d(elevation), (3, n_rays)
+        self._ray_beam = np.repeat(np.arange(nb), ne)
+        w = _elevation_pattern(elev, bw) / ne
+        self._gain = 1.0 / self._reference_peak(w)
+        self._ray_weight = np.tile(w, nb) * self._gain
+        self._static = self._static_image()
+        self._mean = np.empty((nr, nb), np.float32)
+        self._inten = np.empty((nr, nb), np.float32)
+        self._zeros = np.zeros((nr, nb), np.float32)
+        self._pool = None
+        if cfg.speckle_pool and cfg.speckle_looks > 0:
+            self._pool = self._speckle(self._rng_speckle, 4 * nr * nb + 1)
+
+    @property
+    def rate_hz(self) -> float:
+        """Ping rate, Hz."""
+        return self.config.rate_hz
+
+    @property
+    def latency_s(self) -> float:
+        """Delay from capture to delivery, s."""
+        return self.config.latency_s
+
+    # ----------------------------------------------------------------- set-up
+    def _speckle(self, rng: np.random.Generator, n: int | tuple[int, ...]) -> np.ndarray:
+        """Unit-mean speckle: Exp(1) for 1 look, Gamma(L, 1/L) for L looks, float32."""
+        L = self.config.speckle_looks
+        if L == 1:
+            return rng.standard_exponential(n, dtype=np.float32)
+        g = rng.standard_gamma(L, n, dtype=np.float32)
+        g *= np.float32(1.0 / L)
+        return g
+
+    def _reference_peak(self, w: np.ndarray) -> float:
+        """Mean (over sub-bin positions) peak bin of a square-on wall at reference_range."""
+        cfg = self.config
+        peaks = []
+        for off in np.arange(8) / 8.0:
+            r0 = cfg.reference_range + off * cfg.bin_m
+            f = r0 / np.cos(self._elev) / cfg.bin_m
+            k = np.floor(f).astype(np.int64)
+            fr = f - k
+            k0 = k - k.min()
+            acc = np.bincount(np.concatenate([k0, k0 + 1]), np.concatenate([w * (1 - fr), w * fr]))
+            peaks.append(acc.max())
+        return float(np.mean(peaks))
+
+    def _static_image(self) -> np.ndarray:
+        """Background + ring-down + body returns, shape (n_bins, n_beams), float32."""
+        cfg = self.config
+        r = cfg.range_start + (np.arange(self.n_bins) + 0.5) * cfg.bin_m
+        col = cfg.background_level + cfg.ringdown_level * np.exp(
+            -3.0 * (r - cfg.range_start) / cfg.ringdown_length)
+        img = np.repeat(col[:, None], self.n_beams, axis=1)
+        deg = np.degrees(self.bearings)
+        for br in cfg.body_returns:
+            rows = np.abs(r - br.range_m) <= max(br.thickness_m / 2.0, cfg.bin_m / 2.0)
+            cols = (deg >= br.bearing_min_deg) & (deg <= br.bearing_max_deg)
+            img[np.ix_(rows, cols)] += br.level
+        return img.astype(np.float32)
+
+    # ----------------------------------------------------------------- geometry
+    def _hits(self, p: np.ndarray, d: np.ndarray, dd: np.ndarray, world: World
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Nearest hit of every ray (ray/plane and ray/cylinder intersections).
+
+        Parameters
+        ----------
+        p : ndarray (3,)
+            Sonar position, NED, m.
+        d : ndarray (3, n_rays)
+            Unit ray directions, NED.
+        dd : ndarray (3, n_rays)
+            Derivative of the directions with respect to elevation, NED, per rad.
+        world : World
+
+        Returns
+        -------
+        t_hit : ndarray (n_rays,)
+            Range of the nearest hit, m (inf for none). For a plane with unit normal ``n``
+            (into the surface) at distance ``D``: ``t = D / (n . d)``.
+        strength : ndarray (n_rays,)
+            reflectivity * cos(incidence)**n of that hit, cos(incidence) = n . d.
+        span : ndarray (n_rays,)
+            Range extent of the elevation slice the ray stands for,
+            ``|dt/de| de = t |n . dd| / (n . d) de``, m.
+        """
+        cfg = self.config
+        n = d.shape[1]
+        t_best = np.full(n, np.inf)
+        cos_best = np.zeros(n)
+        nde_best = np.zeros(n)
+        refl_best = np.zeros(n)
+        floor = float(world.floor_depth)
+
+        def keep(t: np.ndarray, cos: np.ndarray, nde: np.ndarray, refl: float) -> None:
+            nearer = t < t_best
+            np.copyto(t_best, t, where=nearer)
+            np.copyto(cos_best, cos, where=nearer)
+            np.copyto(nde_best, nde, where=nearer)
+            np.copyto(refl_best, refl, where=nearer)
+
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            for wall in world.walls:
+                dist = wall.distance(p[:2])
+                if dist <= 0.0:
+                    continue  # behind the face: walls are seen from the water side only
+                nx, ny = wall.n
+                den = nx * d[0] + ny * d[1]
+                t = np.where(den > 1e-9, dist / den, np.inf)
+                qz = p[2] + t * d[2]
+                ok = (qz >= 0.0) & (qz <= floor)
+                if not math.isinf(wall.half_length):
+                    ax, ay = wall.along
+                    s = (ax * (p[0] - wall.point[0]) + ay * (p[1] - wall.point[1])
+                         + t * (ax * d[0] + ay * d[1]))
+                    ok &= np.abs(s) <= wall.half_length
+                keep(np.where(ok, t, np.inf), den, nx * dd[0] + ny * dd[1], wall.reflectivity)
+            for post in getattr(world, "posts", ()):
+                ox, oy = p[0] - post.point[0], p[1] - post.point[1]
+                c = ox * ox + oy * oy - post.radius ** 2
+                if c <= 0.0:
+                    continue  # inside the post
+                a = d[0] ** 2 + d[1] ** 2
+                bq = 2.0 * (d[0] * ox + d[1] * oy)
+                disc = bq * bq - 4.0 * a * c
+                t = np.where((disc >= 0.0) & (a > 1e-12), (-bq - np.sqrt(disc)) / (2.0 * a), np.inf)
+                t = np.where(t > 0.0, t, np.inf)
+                qx, qy, qz = ox + t * d[0], oy + t * d[1], p[2] + t * d[2]
+                ok = (qz >= 0.0) & (qz <= floor) & np.isfinite(t)
+                nx, ny = -qx / post.radius, -qy / post.radius   # normal into the post
+                den = np.where(ok, nx * d[0] + ny * d[1], 0.0)
+                nde = np.where(ok, nx * dd[0] + ny * dd[1], 0.0)
+                keep(np.where(ok, t, np.inf), np.abs(den), nde, post.reflectivity)
+            if p[2] < floor:
+                t = np.where(d[2] > 1e-9, (floor - p[2]) / d[2], np.inf)
+                keep(t, d[2], dd[2], cfg.floor_reflectivity)
+            if p[2] > 0.0:
+                t = np.where(d[2] < -1e-9, -p[2] / d[2], np.inf)
+                keep(t, -d[2], -dd[2], cfg.surface_reflectivity)
+            span = np.where(np.isfinite(t_best),
+                            t_best * np.abs(nde_best) / np.maximum(cos_best, 1e-9) * self._de, 0.0)
+        if cfg.cos_exponent == 1.0:
+            strength = refl_best * cos_best
+        else:
+            strength = refl_best * cos_best ** cfg.cos_exponent
+        return t_best, strength, span
+
+    def _deposits(self, t_hit: np.ndarray, strength: np.ndarray, span: np.ndarray
+                  ) -> tuple[np.ndarray, np.ndarray]:
+        """Flat pixel indices and intensities of every ray's echo (before speckle).
+
+        A ray's echo is spread uniformly over its slice's range span (sub-sampled, at most
+        ``_MAX_SPLAT`` points) and each point's one-bin pulse ``[r, r + bin_m]`` is shared
+        between the two bins it overlaps.
+
+        Returns
+        -------
+        idx : ndarray (m,) int64
+            Flat index ``bin * n_beams + beam`` (duplicates allowed).
+        val : ndarray (m,) float32
+            Intensity to add at each index.
+        """
+        cfg = self.config
+        nr, nb = self.n_bins, self.n_beams
+        f = (t_hit - cfg.range_start) / cfg.bin_m            # hit position, bins
+        ok = np.isfinite(f) & (f > -1.0) & (f < nr)
+        amp = strength[ok] * self._ray_weight[ok]
+        beam = self._ray_beam[ok]
+        f = f[ok]
+        sb = span[ok] / cfg.bin_m                               # span, bins
+        m = np.clip(np.ceil(sb), 1, self._MAX_SPLAT).astype(np.int64)
+        if m.size and m.max() > 1:
+            rep = np.repeat(np.arange(m.size), m)
+            first = np.cumsum(m) - m
+            i = np.arange(rep.size) - first[rep]
+            mm = m[rep]
+            f = f[rep] + sb[rep] * ((i + 0.5) / mm - 0.5)
+            amp = amp[rep] / mm
+            beam = beam[rep]
+        k = np.floor(f).astype(np.int64)
+        frac = f - k
+        idx = np.concatenate([k * nb + beam, (k + 1) * nb + beam])
+        val = np.concatenate([amp * (1.0 - frac), amp * frac])
+        keep = (idx >= 0) & (idx < nr * nb)
+        return idx[keep], val[keep].astype(np.float32)
+
+    def _add_fish(self, img: np.ndarray, t_hit: np.ndarray) -> None:
+        """Add fish blobs nearer than each beam's first hit (fixed-size draws)."""
+        cfg = self.config
+        if cfg.max_fish == 0:
+            return
+        u = self._rng_clutter.random((cfg.max_fish, 6))
+        if cfg.fish_probability == 0.0:
+            return
+        nr, nb = self.n_bins, self.n_beams
+        first = np.min(t_hit.reshape(nb, cfg.n_elevation_rays), axis=1)
+        first = np.minimum(first, cfg.range_start + nr * cfg.bin_m)
+        dbeam = math.radians(cfg.fov_deg) / (nb - 1)
+        for ui in u:
+            if ui[0] >= cfg.fish_probability:
+                continue
+            beam = min(int(ui[1] * nb), nb - 1)
+            near = cfg.range_start + 0.3
+            if first[beam] <= near + 0.1:
+                continue
+            r = near + ui[2] * 0.9 * (first[beam] - near)
+            size = 0.08 + 0.2 * ui[3]                          # m
+            level = cfg.fish_level * (0.5 + ui[4])
+            sr = max(size / 2.0 / cfg.bin_m, 0.7)             # sigma, bins
+            sb = max(size / 2.0 / (r * dbeam), 0.7)            # sigma, beams
+            kc = (r - cfg.range_start) / cfg.bin_m
+            k0, k1 = max(0, int(kc - 3 * sr)), min(nr, int(kc + 3 * sr) + 1)
+            b0, b1 = max(0, int(beam - 3 * sb)), min(nb, int(beam + 3 * sb) + 1)
+            if k0 >= k1 or b0 >= b1:
+                continue
+            gk = np.exp(-0.5 * ((np.arange(k0, k1) + 0.5 - kc) / sr) ** 2)
+            gb = np.exp(-0.5 * ((np.arange(b0, b1) - beam) / sb) ** 2)
+            img[k0:k1, b0:b1] += (level * np.outer(gk, gb)).astype(np.float32)
+
+    # ----------------------------------------------------------------- render
+    def mean_image(self, eta_sonar: np.ndarray, world: World) -> np.ndarray:
+        """Mean intensity (no speckle, no clutter), shape (n_bins, n_beams), float32, linear.
+
+        Useful to check the geometry; :meth:`render` is what the simulator uses.
+        """
+        eta = self._check_pose(eta_sonar)
+        R = sonar_rotation(eta[3], eta[4], eta[5])
+        idx, val = self._deposits(*self._hits(eta[:3], R @ self._dirs, R @ self._ddirs, world))
+        mean = self._static.copy()
+        np.add.at(mean.reshape(-1), idx, val)
+        return mean
+
+    @staticmethod
+    def _check_pose(eta_sonar: np.ndarray) -> np.ndarray:
+        eta = np.asarray(eta_sonar, dtype=float)
+        if eta.shape != (6,):
+            raise ValueError(f"SonarRenderer.render: eta_sonar must have shape (6,), got {eta.shape}")
+        if not np.all(np.isfinite(eta)):
+            raise ValueError(f"SonarRenderer.render: eta_sonar has non-finite values {eta.tolist()}")
+        return eta
+
+    def render(self, t: float, eta_sonar: np.ndarray, world: World) -> SonarFrame:
+        """Render one frame.
+
+        Parameters
+        ----------
+        t : float
+            Capture time, s (stamped on the frame).
+        eta_sonar : ndarray, shape (6,)
+            Pose of the sonar head, NED: x, y, z (m), phi, theta, psi (rad).
+        world : sim.world.World
+            Walls, floor, posts.
+
+        Returns
+        -------
+        SonarFrame
+            Image (n_bins, n_beams) uint8, bearings (rad), range_start, bin_m, and
+            ``truth = WallTruth(x, psi)`` for ``world.nearest_wall_ahead`` (None if none).
+        """
+        eta = self._check_pose(eta_sonar)
+        if not isinstance(t, (int, float)) or not math.isfinite(t):
+            raise ValueError(f"SonarRenderer.render: t={t!r} is not a finite number")
+        cfg = self.config
+        nr, nb = self.n_bins, self.n_beams
+        p = eta[:3]
+        R = sonar_rotation(eta[3], eta[4], eta[5])
+        t_hit, strength, span = self._hits(p, R @ self._dirs, R @ self._ddirs, world)
+        idx, val = self._deposits(t_hit, strength, span)
+        mean = self._mean
+        np.copyto(mean, self._static)
+        flat = mean.reshape(-1)
+        np.add.at(flat, idx, val)
+        self._add_fish(mean, t_hit)
+        inten = self._inten
+        if cfg.speckle_looks == 0:
+            np.copyto(inten, mean)
+        elif self._pool is not None:
+            off = int(self._rng_speckle.integers(0, self._pool.size - nr * nb + 1))
+            fresh = self._speckle(self._rng_speckle, 2 * self.n_rays)
+            np.multiply(mean, self._pool[off: off + nr * nb].reshape(nr, nb), out=inten)
+            sel = idx[: 2 * self.n_rays]
+            inten.reshape(-1)[sel] = flat[sel] * fresh[: sel.size]
+        else:
+            np.multiply(mean, self._speckle(self._rng_speckle, (nr, nb)), out=inten)
+        if cfg.beam_overlap and nb >= 3:
+            inten = cv2.sepFilter2D(inten, -1, _BEAM_KERNEL, _ONE, borderType=cv2.BORDER_REFLECT)
+        if cfg.blur:
+            inten = cv2.GaussianBlur(inten, (5, 5), 0, borderType=cv2.BORDER_REFLECT)
+        image = self._quantise(inten)
+        wall = world.nearest_wall_ahead(p[:2], float(eta[5]))
+        truth = None if wall is None else WallTruth(wall.distance(p[:2]), wall.relative_yaw(float(eta[5])))
+        return SonarFrame(t=float(t), image=image, bearings=self.bearings,
+                          range_start=cfg.range_start, bin_m=cfg.bin_m, truth=truth, source="sim")
+
+    def _quantise(self, inten: np.ndarray) -> np.ndarray:
+        """Log 8-bit quantisation: level = 255 (10 log10 I - db_min) / (db_max - db_min)."""
+        cfg = self.config
+        ln = cv2.log(inten)  # -inf for 0: saturates to level 0 below (zeros, not ln, as src2)
+        a = 255.0 * 10.0 / math.log(10.0) / (cfg.db_max - cfg.db_min)
+        b = -255.0 * cfg.db_min / (cfg.db_max - cfg.db_min)
+        return cv2.addWeighted(ln, a, self._zeros, 0.0, b, dtype=cv2.CV_8U)
+
+
+_BEAM_KERNEL = np.array([0.25, 0.5, 0.25], np.float32)
+_ONE = np.array([1.0], np.float32)

@@ -1,0 +1,373 @@
+"""Imaging-sonar renderer (sim/sonar.py): geometry, occlusion, look, determinism, config."""
+from __future__ import annotations
+
+import math
+import struct
+
+import numpy as np
+import pytest
+
+from core.messages import SonarFrame
+from sim.sonar import BodyReturn, SonarConfig, SonarRenderer
+from sim.world import Post, Wall, World
+
+DEPTH = 0.75
+
+
+def quiet(**kw) -> SonarConfig:
+    """Default sonar without clutter (geometry tests)."""
+    kw.setdefault("fish_probability", 0.0)
+    return SonarConfig(**kw)
+
+
+def pose(x=0.0, y=0.0, z=DEPTH, psi_deg=0.0, theta=0.0, phi=0.0) -> np.ndarray:
+    return np.array([x, y, z, phi, theta, math.radians(psi_deg)])
+
+
+def smoothed(frame: SonarFrame, min_range: float = 0.8) -> np.ndarray:
+    """5-bin range smoothing of the 8-bit image; bins nearer than min_range zeroed."""
+    img = frame.image.astype(float)
+    c = np.cumsum(np.vstack([np.zeros((3, img.shape[1])), img, np.zeros((2, img.shape[1]))]), axis=0)
+    sm = (c[5:] - c[:-5]) / 5.0
+    sm[frame.bin_ranges() < min_range] = 0.0
+    return sm
+
+
+def beam_peaks(frame: SonarFrame, min_range: float = 0.8) -> np.ndarray:
+    """Range of the smoothed peak of every beam, m, shape (n_beams,)."""
+    return frame.bin_ranges()[np.argmax(smoothed(frame, min_range), axis=0)]
+
+
+def wall_fix(frame: SonarFrame) -> tuple[float, float]:
+    """The VEHICLE.md §6 fix: beams within +-40 deg, peak, line X = s Y + d0 (median cut)."""
+    sel = np.abs(frame.bearings) <= math.radians(40.0)
+    a = frame.bearings[sel]
+    r = beam_peaks(frame)[sel]
+    X, Y = r * np.cos(a), r * np.sin(a)
+    A = np.stack([Y, np.ones_like(Y)], axis=1)
+    keep = np.ones(Y.size, bool)
+    for _ in range(3):
+        s, d0 = np.linalg.lstsq(A[keep], X[keep], rcond=None)[0]
+        res = np.abs(X - (s * Y + d0))
+        keep = res <= max(3.0 * np.median(res), 1e-3)
+    return d0 / math.sqrt(1.0 + s * s), math.atan(s)
+
+
+# ------------------------------------------------------------------ geometry
+@pytest.mark.parametrize("psi_deg", [0.0, 10.0, -20.0])
+def test_beam_peaks_follow_d_over_cos_bearing_plus_psi_for_wall_at_2p5m(psi_deg):
+    d = 2.5
+    world = World(walls=(Wall((d, 0.0), 0.0),))
+    r = SonarRenderer(quiet(), np.random.default_rng(1))
+    f = r.render(0.0, pose(psi_deg=psi_deg), world)
+    b = f.bearings
+    inc = b + math.radians(psi_deg)              # ray angle to the wall normal
+    sel = np.abs(inc) <= math.radians(45.0)
+    expected = d / np.cos(inc[sel]) + 0.017      # + the vertical-spread / pulse bias
+    err = beam_peaks(f)[sel] - expected
+    within = np.abs(err) <= 3 * f.bin_m
+    assert within.mean() >= 0.97, f"only {within.mean():.1%} of beams within 3 bins; worst {err[~within][:5]}"
+    assert abs(np.median(err)) <= 1.0 * f.bin_m
+
+
+def test_fix_reads_about_1p7cm_long_for_wall_at_2p5m_500_bins():
+    world = World(walls=(Wall((2.5, 0.0), 0.0),))
+    r = SonarRenderer(quiet(), np.random.default_rng(2))
+    assert r.n_bins == 500 and r.n_beams == 256
+    fixes = np.array([wall_fix(r.render(0.5 * i, pose(psi_deg=5.0), world)) for i in range(20)])
+    d_mean = fixes[:, 0].mean()
+    assert 2.512 <= d_mean <= 2.527, d_mean           # VEHICLE.md: 2.516-2.518
+    assert fixes[:, 0].std() < 0.005
+    assert abs(math.degrees(fixes[:, 1].mean()) - 5.0) < 0.2
+
+
+def test_mean_echo_centroid_is_1p8cm_beyond_square_on_wall():
+    """Vertical spread (slant r0 / cos e, ~1.0 cm) + one-bin pulse (bin / 2 = 0.77 cm)."""
+    cfg = quiet(speckle_looks=0, beam_overlap=False, body_returns=())
+    r = SonarRenderer(cfg, np.random.default_rng(0))
+    rng_c = r.config.range_start + (np.arange(r.n_bins) + 0.5) * r.config.bin_m
+    biases = []
+    for d in np.linspace(2.5, 2.5 + cfg.bin_m, 5, endpoint=False):
+        m = r.mean_image(pose(), World(walls=(Wall((d, 0.0), 0.0),)))[:, 128] - r._static[:, 128]
+        biases.append((m * rng_c).sum() / m.sum() - d)
+    assert 0.015 <= np.mean(biases) <= 0.021, biases
+    assert np.ptp(biases) < 0.002
+
+
+def test_finite_wall_segment_ends_where_its_endpoints_are():
+    # 2 m long wall, 3 m ahead: ends at bearings +-atan(1/3) = +-18.4 deg
+    world = World(walls=(Wall((3.0, 0.0), 0.0, half_length=1.0),), floor_depth=40.0)
+    r = SonarRenderer(quiet(), np.random.default_rng(3))
+    f = r.render(0.0, pose(), world)
+    sm = smoothed(f)
+    rr = f.bin_ranges()
+    b = np.degrees(f.bearings)
+    exp_r = 3.0 / np.cos(f.bearings)
+    # strength of each beam in a window around where an infinite wall would be
+    win = np.abs(rr[:, None] - exp_r[None, :]) <= 0.06
+    level = np.where(win, sm, 0.0).max(axis=0)
+    inside = np.abs(b) <= 17.5
+    outside = (np.abs(b) >= 19.5) & (np.abs(b) <= 50)
+    assert level[inside].min() > 120, level[inside].min()
+    assert level[outside].max() < 90, level[outside].max()
+
+
+def test_tank_corner_shows_both_walls():
+    tank = World.tank(10.0, 6.0, 3.0)   # north wall at x = 5, east wall at y = 3
+    p = pose(x=2.5, y=0.8, psi_deg=45.0)
+    r = SonarRenderer(quiet(range_max=6.0), np.random.default_rng(4))
+    f = r.render(0.0, p, tank)
+    ray = f.bearings + math.radians(45.0)        # NED ray azimuth
+    with np.errstate(divide="ignore"):
+        t_north = np.where(np.cos(ray) > 0, (5.0 - 2.5) / np.cos(ray), np.inf)
+        t_east = np.where(np.sin(ray) > 0, (3.0 - 0.8) / np.sin(ray), np.inf)
+    expected = np.minimum(t_north, t_east) + 0.017
+    ok = expected < 5.8
+    err = beam_peaks(f)[ok] - expected[ok]
+    good = np.abs(err) <= 4 * f.bin_m
+    north = (t_north < t_east)[ok]
+    assert good[north].mean() > 0.95 and good[~north].mean() > 0.95
+    assert north.sum() > 60 and (~north).sum() > 60    # both walls take a real part of the fan
+    assert f.truth is not None and f.truth.x == pytest.approx(2.2)   # the nearer wall faced
+
+
+def test_post_shadows_the_wall_and_shows_at_its_own_range():
+    world = World(walls=(Wall((3.0, 0.0), 0.0),), posts=(Post((1.5, 0.0), 0.1),))
+    r = SonarRenderer(quiet(), np.random.default_rng(5))
+    f = r.render(0.0, pose(), world)
+    sm = smoothed(f)
+    rr = f.bin_ranges()[:, None]
+    b = f.bearings
+    shadow = np.abs(np.sin(b)) * 1.5 < 0.08             # rays passing well within the post
+    clear = (np.abs(b) > math.radians(8)) & (np.abs(b) < math.radians(30))
+    at_wall = np.abs(rr - 3.0 / np.cos(b)[None, :] - 0.017) < 0.05
+    level_wall = np.where(at_wall, sm, 0.0).max(axis=0)
+    assert level_wall[shadow].max() < 100, level_wall[shadow]
+    assert np.median(level_wall[clear]) > 150
+    at_post = np.abs(rr - 1.4) < 0.05
+    assert np.median(np.where(at_post, sm, 0.0).max(axis=0)[shadow]) > 120
+
+
+def test_nearer_wall_occludes_the_far_one():
+    world = World(walls=(Wall((4.0, 0.0), 0.0), Wall((2.0, 0.0), 0.0, half_length=0.5)))
+    r = SonarRenderer(quiet(), np.random.default_rng(6))
+    f = r.render(0.0, pose(), world)
+    pk = beam_peaks(f)
+    centre = np.abs(np.degrees(f.bearings)) < 12.0     # |2 tan b| < 0.43 m: the near segment
+    assert np.all(np.abs(pk[centre] - 2.0 / np.cos(f.bearings[centre]) - 0.017) < 0.05)
+    side = (np.abs(np.degrees(f.bearings)) > 16.0) & (np.abs(np.degrees(f.bearings)) < 40.0)
+    assert np.all(np.abs(pk[side] - 4.0 / np.cos(f.bearings[side]) - 0.017) < 0.06)
+
+
+def test_floor_returns_start_where_tilted_beams_reach_the_floor():
+    # 20 deg down, 1 m deep over a 3 m floor: lowest ray (30 deg) meets the floor at 4.0 m
+    cfg = quiet(tilt_deg=20.0, range_max=10.0, bin_m=0.02)
+    far = World(walls=(Wall((40.0, 0.0), 0.0),), floor_depth=3.0)
+    f = SonarRenderer(cfg, np.random.default_rng(7)).render(0.0, pose(z=1.0), far)
+    rr = f.bin_ranges()
+    centre = np.abs(f.bearings) < math.radians(30)
+    before = f.image[(rr > 2.5) & (rr < 3.7)][:, centre].mean()
+    after = f.image[(rr > 4.5) & (rr < 7.0)][:, centre].mean()
+    assert after - before > 30, (before, after)
+    deep = World(walls=(Wall((40.0, 0.0), 0.0),), floor_depth=100.0)
+    g = SonarRenderer(cfg, np.random.default_rng(7)).render(0.0, pose(z=1.0), deep)
+    assert abs(g.image[(rr > 4.5) & (rr < 7.0)][:, centre].mean() - before) < 6
+
+
+def test_surface_returns_appear_beyond_where_upper_rays_reach_it():
+    # 0.4 m deep, level: the top ray (+10 deg) reaches the surface at 0.4 / sin(10 deg) = 2.3 m
+    # a calm surface backscatters little at 1-10 deg grazing; a rough one (waves, bubbles) a lot
+    cfg = quiet(range_max=8.0, surface_reflectivity=30.0)
+    world = World(walls=(Wall((40.0, 0.0), 0.0),), floor_depth=50.0)
+    f = SonarRenderer(cfg, np.random.default_rng(8)).render(0.0, pose(z=0.4), world)
+    rr = f.bin_ranges()
+    before = f.image[(rr > 1.0) & (rr < 2.1)].mean()
+    after = f.image[(rr > 2.6) & (rr < 5.0)].mean()
+    assert after - before > 20, (before, after)
+    calm = SonarRenderer(quiet(range_max=8.0), np.random.default_rng(8)).render(0.0, pose(z=0.4), world)
+    assert abs(calm.image[(rr > 2.6) & (rr < 5.0)].mean() - before) < 5
+
+
+def test_near_field_ringdown_and_body_bins_are_bright():
+    r = SonarRenderer(quiet(), np.random.default_rng(9))
+    f = r.render(0.0, pose(), World(walls=(Wall((6.0, 0.0), 0.0),)))
+    rr = f.bin_ranges()
+    deg = np.degrees(f.bearings)
+    ring = f.image[rr < 0.33].mean()
+    far_bg = f.image[(rr > 2.0) & (rr < 4.0)].mean()
+    assert ring - far_bg > 60
+    body = f.image[np.abs(rr - 0.45) < 0.01][:, np.abs(deg) >= 48].mean()
+    beside = f.image[np.abs(rr - 0.45) < 0.01][:, np.abs(deg) <= 30].mean()
+    assert body - beside > 60
+    r2 = SonarRenderer(quiet(body_returns=()), np.random.default_rng(9))
+    g = r2.render(0.0, pose(), World(walls=(Wall((6.0, 0.0), 0.0),)))
+    assert g.image[np.abs(rr - 0.45) < 0.01][:, np.abs(deg) >= 48].mean() - beside < 15
+
+
+def test_fish_clutter_appears_nearer_than_the_wall_at_the_configured_probability():
+    world = World(walls=(Wall((4.0, 0.0), 0.0),))
+    rr = SonarRenderer(SonarConfig(fish_probability=0.5, max_fish=2), np.random.default_rng(10))
+    n_frames, with_fish = 60, 0
+    for i in range(n_frames):
+        f = rr.render(0.5 * i, pose(), world)
+        sm = smoothed(f, min_range=0.7)
+        ranges = f.bin_ranges()
+        before_wall = (ranges[:, None] < 4.0 / np.cos(f.bearings)[None, :] - 0.1)
+        if np.where(before_wall, sm, 0).max() > 150:
+            with_fish += 1
+    # P(at least one fish of two slots) = 0.75; some may sit in the near field and be missed
+    assert 0.45 * n_frames <= with_fish <= 0.9 * n_frames, with_fish
+    none = SonarRenderer(SonarConfig(fish_probability=0.0), np.random.default_rng(10))
+    f = none.render(0.0, pose(), world)
+    sm = smoothed(f, min_range=0.7)
+    before_wall = (f.bin_ranges()[:, None] < 4.0 / np.cos(f.bearings)[None, :] - 0.1)
+    assert np.where(before_wall, sm, 0).max() < 130
+
+
+# ------------------------------------------------------------------ frame, truth
+def test_frame_layout_bearings_and_truth():
+    world = World(walls=(Wall((3.0, 1.0), 30.0),))
+    r = SonarRenderer(None, np.random.default_rng(11))
+    eta = pose(x=0.5, y=-0.2, psi_deg=40.0)
+    f = r.render(12.5, eta, world)
+    assert f.t == 12.5 and f.source == "sim"
+    assert f.image.dtype == np.uint8 and f.image.shape == (500, 256)
+    assert f.bearings.shape == (256,)
+    assert np.degrees(f.bearings[0]) == pytest.approx(-60.0)
+    assert np.degrees(f.bearings[-1]) == pytest.approx(60.0)
+    assert np.all(np.diff(f.bearings) > 0)
+    assert f.range_start == 0.3 and f.bin_m == 0.0154
+    assert f.range_max == pytest.approx(8.0)
+    n = np.array([math.cos(math.radians(30)), math.sin(math.radians(30))])
+    assert f.truth.x == pytest.approx(n @ (np.array([3.0, 1.0]) - np.array([0.5, -0.2])))
+    assert f.truth.psi == pytest.approx(math.radians(10.0))
+
+
+def test_truth_is_none_when_no_wall_is_ahead():
+    r = SonarRenderer(None, np.random.default_rng(12))
+    f = r.render(0.0, pose(psi_deg=180.0), World(walls=(Wall((3.0, 0.0), 0.0),)))
+    assert f.truth is None
+
+
+def test_starboard_target_appears_in_high_columns():
+    world = World(walls=(Wall((20.0, 0.0), 0.0),), posts=(Post((2.0, 1.2), 0.1),))  # ~31 deg stbd
+    f = SonarRenderer(quiet(), np.random.default_rng(13)).render(0.0, pose(), world)
+    sm = smoothed(f)
+    col = int(np.argmax(sm.max(axis=0)))
+    assert np.degrees(f.bearings[col]) == pytest.approx(math.degrees(math.atan2(1.2, 2.0)), abs=3.0)
+
+
+def test_gemini_raw_resolution_120_bins_per_metre_to_25m():
+    cfg = quiet(range_start=0.0, range_max=25.0, bin_m=1.0 / 120.0)
+    r = SonarRenderer(cfg, np.random.default_rng(14))
+    f = r.render(0.0, pose(), World(walls=(Wall((10.0, 0.0), 0.0),), floor_depth=30.0))
+    assert f.image.shape == (3000, 256)
+    err = beam_peaks(f)[100:156] - 10.0 / np.cos(f.bearings[100:156])
+    assert np.median(np.abs(err - np.median(err))) < 3 * f.bin_m
+    assert 0.0 < np.median(err) < 0.07    # vertical spread grows with range: ~+4.5 cm at 10 m
+
+
+def test_same_seed_gives_identical_frames_and_other_seed_differs():
+    world = World(walls=(Wall((2.5, 0.0), 0.0),), posts=(Post((1.5, 0.4), 0.1),))
+    cfg = SonarConfig(fish_probability=0.5)
+    a = [SonarRenderer(cfg, np.random.default_rng(42)).render(0.0, pose(), world) for _ in range(2)]
+    assert np.array_equal(a[0].image, a[1].image)
+    ra, rb = SonarRenderer(cfg, np.random.default_rng(42)), SonarRenderer(cfg, np.random.default_rng(42))
+    for i in range(3):
+        assert np.array_equal(ra.render(i, pose(), world).image, rb.render(i, pose(), world).image)
+    c = SonarRenderer(cfg, np.random.default_rng(43)).render(0.0, pose(), world)
+    assert np.mean(a[0].image != c.image) > 0.5
+
+
+def test_successive_frames_have_independent_speckle_at_the_wall():
+    world = World(walls=(Wall((2.5, 0.0), 0.0),))
+    r = SonarRenderer(quiet(), np.random.default_rng(15))
+    peak = np.argmax(r.mean_image(pose(), world)[40:], axis=0) + 40   # mean peak bin per beam
+    cols = np.arange(256)
+    frames = np.array([r.render(i, pose(), world).image[peak, cols] for i in range(10)], float)
+    shape = frames[2:].mean(axis=0)                  # the wall's mean level per beam
+    res0, res1 = frames[0] - shape, frames[1] - shape
+    assert abs(np.corrcoef(res0, res1)[0, 1]) < 0.25
+    assert res0.std() > 10          # speckle is there
+
+
+def test_fresh_speckle_mode_has_the_same_statistics_as_the_pool():
+    world = World(walls=(Wall((3.0, 0.0), 0.0),))
+    stats = []
+    for pool in (True, False):
+        f = SonarRenderer(quiet(speckle_pool=pool), np.random.default_rng(16)).render(0.0, pose(), world)
+        bg = f.image[(f.bin_ranges() > 1.2) & (f.bin_ranges() < 2.6)].astype(float)
+        stats.append((bg.mean(), bg.std(), wall_fix(f)[0]))
+    assert stats[0][0] == pytest.approx(stats[1][0], abs=2.0)
+    assert stats[0][1] == pytest.approx(stats[1][1], abs=2.0)
+    assert stats[0][2] == pytest.approx(stats[1][2], abs=0.004)
+
+
+def _real_oculus_ping(shared) -> tuple[np.ndarray, float]:
+    """Decode the real Oculus SimplePingResult (PROTOCOLS.md §4.2) for the look comparison."""
+    b = (shared / "data" / "sonar" / "one_ping_8bit.raw").read_bytes()
+    assert struct.unpack_from("<H", b, 0)[0] == 0x4F53 and struct.unpack_from("<H", b, 6)[0] == 0x23
+    res = struct.unpack_from("<d", b, 98)[0]
+    n_r, n_b, off, size = struct.unpack_from("<HHII", b, 106)
+    assert size == n_r * n_b
+    return np.frombuffer(b, np.uint8, size, off).reshape(n_r, n_b), res
+
+
+def _texture(a: np.ndarray) -> tuple[float, float, float, float]:
+    a = a.astype(float)
+    z = a - a.mean()
+    beam1 = (z[:, 1:] * z[:, :-1]).mean() / z.var()
+    rng1 = (z[1:] * z[:-1]).mean() / z.var()
+    return a.mean(), a.std() / a.mean(), beam1, rng1
+
+
+def test_background_texture_resembles_the_real_oculus_ping(shared):
+    real, res = _real_oculus_ping(shared)
+    rm, rcv, rb1, rr1 = _texture(real[int(1.5 / res): int(1.95 / res), 60:196])   # far field
+    cfg = quiet(range_start=0.0, range_max=2.0, bin_m=res)
+    f = SonarRenderer(cfg, np.random.default_rng(17)).render(0.0, pose(), World(walls=(Wall((30.0, 0.0), 0.0),)))
+    sm, scv, sb1, sr1 = _texture(f.image[int(1.0 / res): int(1.95 / res), 60:196])
+    # real: mean 57, CV 0.32, beam-lag-1 correlation 0.66, range-lag-1 0.26
+    assert abs(sm - rm) < 20, (sm, rm)
+    assert abs(scv - rcv) < 0.15, (scv, rcv)
+    assert abs(sb1 - rb1) < 0.15, (sb1, rb1)
+    assert sr1 < 0.4 and rr1 < 0.4
+
+
+# ------------------------------------------------------------------ validation
+@pytest.mark.parametrize("field, value", [
+    ("n_beams", 1), ("fov_deg", 0.0), ("fov_deg", 200.0), ("vertical_aperture_deg", -1.0),
+    ("n_elevation_rays", 0), ("range_start", -0.1), ("range_max", 0.2), ("bin_m", 0.0),
+    ("bin_m", 1e-5), ("rate_hz", 0.0), ("rate_hz", 31.0), ("latency_s", -0.1),
+    ("speckle_looks", -1), ("background_level", 0.0), ("fish_probability", 1.5),
+    ("db_max", -40.0), ("n_beams", 12.5), ("fov_deg", float("nan")), ("blur", 1),
+    ("tilt_deg", 95.0), ("cos_exponent", -1.0),
+])
+def test_bad_sonar_config_raises_value_error_naming_the_field(field, value):
+    with pytest.raises(ValueError, match=field):
+        SonarConfig(**{field: value})
+
+
+def test_bad_body_return_and_unknown_key_are_rejected():
+    with pytest.raises(ValueError, match="body_returns"):
+        SonarConfig(body_returns=(BodyReturn(-0.4, 0.0, 10.0),))
+    with pytest.raises(ValueError, match="ranges_max"):
+        SonarConfig.from_dict({"ranges_max": 5.0})
+    c = SonarConfig.from_dict({"range_max": 5.0, "body_returns": [{"range_m": 0.5, "bearing_min_deg": -5,
+                                                                    "bearing_max_deg": 5}]})
+    assert c.range_max == 5.0 and c.body_returns[0].range_m == 0.5
+
+
+def test_render_rejects_a_bad_pose():
+    r = SonarRenderer(None, np.random.default_rng(0))
+    with pytest.raises(ValueError, match="eta_sonar"):
+        r.render(0.0, np.zeros(3), World())
+    with pytest.raises(ValueError, match="eta_sonar"):
+        r.render(0.0, np.array([0, 0, np.nan, 0, 0, 0.0]), World())
+    with pytest.raises(ValueError, match="rng"):
+        SonarRenderer(None, 42)
+
+
+def test_rate_and_latency_are_exposed():
+    r = SonarRenderer(SonarConfig(rate_hz=5.0, latency_s=0.3), np.random.default_rng(0))
+    assert r.rate_hz == 5.0 and r.latency_s == 0.3
