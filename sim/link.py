@@ -1,0 +1,149 @@
+"""SimLink: the simulator behind the :class:`core.link.Link` interface, plus lockstep ``advance``.
+
+The link clock is simulation time. Samples are collected as the simulator produces them (so
+health reflects arrival even before the core polls) and handed out by :meth:`SimLink.poll`,
+oldest first, stamped with their measurement time.
+"""
+from __future__ import annotations
+
+import math
+from collections import deque
+
+import numpy as np
+
+from core.messages import (AttitudeSample, DepthSample, DvlSample, GyroSample, LinkHealth,
+                           SonarFrame)
+from sim.simulator import Simulator
+
+#: device name of each sample type
+DEVICE_OF = {DvlSample: "dvl", GyroSample: "gyro", AttitudeSample: "attitude",
+             DepthSample: "depth", SonarFrame: "sonar"}
+#: a device is stale when its newest sample is older than this, s
+STALE_S = {"dvl": 1.0, "gyro": 0.2, "attitude": 0.5, "depth": 1.0, "sonar": 2.0, "thrusters": 1.0}
+
+
+class SimLink:
+    """A :class:`core.link.Link` onto a :class:`~sim.simulator.Simulator`.
+
+    Parameters
+    ----------
+    simulator : Simulator
+    window_s : float
+        Window over which :meth:`health` measures each device's rate, s.
+    stale_s : dict or None
+        Per-device stale timeouts overriding :data:`STALE_S`.
+    """
+
+    def __init__(self, simulator: Simulator, window_s: float = 2.0, stale_s: dict | None = None):
+        if not isinstance(simulator, Simulator):
+            raise ValueError(f"simulator: expected sim.simulator.Simulator, got {type(simulator).__name__}")
+        if not (isinstance(window_s, (int, float)) and window_s > 0):
+            raise ValueError(f"window_s: {window_s!r} must be > 0")
+        self.sim = simulator
+        self.window_s = float(window_s)
+        self.stale_s = dict(STALE_S)
+        for k, v in (stale_s or {}).items():
+            if k not in STALE_S:
+                raise ValueError(f"stale_s: unknown device {k!r}")
+            self.stale_s[k] = float(v)
+        self._queue: list = []
+        self._times: dict[str, deque[float]] = {name: deque() for name in STALE_S}
+        self._last: dict[str, float] = {}
+        self._closed = False
+
+    # ---------------------------------------------------------------- clock and stepping
+    def now(self) -> float:
+        """Simulation time, s."""
+        return self.sim.t
+
+    def advance(self, dt: float) -> None:
+        """Step the simulator by ``dt`` seconds: whole physics ticks (lockstep).
+
+        Raises
+        ------
+        ValueError
+            If ``dt`` is negative, not finite or not a whole number of physics ticks.
+        """
+        if isinstance(dt, bool) or not isinstance(dt, (int, float)) or not math.isfinite(dt) or dt < 0:
+            raise ValueError(f"advance: dt={dt!r} must be a non-negative number of seconds")
+        n = round(dt * 1000.0 / self.sim.dt_ms)
+        if abs(n * self.sim.dt_ms - dt * 1000.0) > 1e-6:
+            raise ValueError(f"advance: dt={dt!r} s is not a whole number of {self.sim.dt_ms} ms ticks")
+        if self._closed:
+            raise RuntimeError("advance: link is closed")
+        for _ in range(n):
+            self.sim.step()
+            self._collect()
+
+    def _collect(self) -> None:
+        new = self.sim.drain()
+        if not new:
+            return
+        for s in new:
+            name = DEVICE_OF.get(type(s))
+            if name is not None:
+                self._times[name].append(s.t)
+                self._last[name] = max(s.t, self._last.get(name, -math.inf))
+        self._queue.extend(new)
+
+    # ---------------------------------------------------------------- Link protocol
+    def poll(self) -> list:
+        """Every sample since the previous call, oldest first (arrival order)."""
+        if self._closed:
+            return []
+        self._collect()
+        out, self._queue = self._queue, []
+        return out
+
+    def send_tau(self, tau: np.ndarray) -> None:
+        """Command X, Y, Z (N), N (N m); saturated to tau_max, zero while disarmed.
+
+        Raises
+        ------
+        ValueError
+            If ``tau`` is not 4 finite numbers (nothing is applied).
+        """
+        if self._closed:
+            raise RuntimeError("send_tau: link is closed")
+        self.sim.set_tau(tau)
+        t = self.sim.t
+        self._times["thrusters"].append(t)
+        self._last["thrusters"] = t
+
+    def arm(self) -> None:
+        if self._closed:
+            raise RuntimeError("arm: link is closed")
+        self.sim.arm()
+
+    def disarm(self) -> None:
+        self.sim.disarm()
+
+    @property
+    def armed(self) -> bool:
+        return self.sim.armed
+
+    def health(self) -> dict[str, LinkHealth]:
+        """Per device: rate over the last ``window_s`` (by measurement time), age of the
+        newest sample, stale flag; plus "thrusters" (rate and age of commands)."""
+        self._collect()
+        now = self.sim.t
+        span = min(self.window_s, now) if now > 0 else 0.0
+        out = {}
+        for name, times in self._times.items():
+            while times and times[0] <= now - self.window_s:
+                times.popleft()
+            if len(times) >= 2 and times[-1] > times[0]:
+                rate = (len(times) - 1) / (times[-1] - times[0])  # periodic devices: exact
+            else:
+                rate = len(times) / span if span > 0 else 0.0
+            last = self._last.get(name)
+            age = math.inf if last is None else max(0.0, now - last)
+            out[name] = LinkHealth(name, rate, age, 0, age > self.stale_s[name],
+                                   connected=not self._closed,
+                                   detail="closed" if self._closed else "")
+        return out
+
+    def close(self) -> None:
+        """Disarm (zero thrust) and stop delivering samples."""
+        self.sim.disarm()
+        self._closed = True

@@ -1,0 +1,284 @@
+"""The simulated vehicle in its world: dynamics, waves, current, sensors and sonar on one clock.
+
+Time is an integer tick counter k (t = k dt, dt a whole number of ms, default 10 ms). Each
+:meth:`Simulator.step` integrates one RK4 tick with the zero-order-held thrust command, then
+samples the sensors at the new time. Sonar frames are rendered at capture time (pose and
+truth of that instant), held for the sonar's latency and delivered stamped with the capture
+time.
+
+Randomness: one ``np.random.SeedSequence(seed)``; ``spawn(5)`` children, in this fixed order,
+feed :data:`RNG_STREAMS`:
+
+0. ``waves``       - JONSWAP phases and frequency jitter (a regular wave draws nothing)
+1. ``sonar``       - speckle and everything else the sonar renderer draws
+2. ``navigation``  - DVL / gyro / attitude / depth noise (the sensor suite)
+3. ``scatter``     - initial-state scatter (for scenario builders: :meth:`Simulator.rng`)
+4. ``outliers``    - outlier draws (for sensor / fix models that want a separate stream)
+
+so adding or removing one source never shifts another's stream: a run is bitwise repeatable
+for a seed on one machine.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections import deque
+from typing import Any
+
+import numpy as np
+
+from core.messages import SonarFrame, WallTruth
+from sim.dynamics import ACTUATED, VehicleModel, J1
+from sim.params import SONAR_LEVER_ARM, make_params
+from sim.waves import WaveComponents
+from sim.world import World
+
+RNG_STREAMS = ("waves", "sonar", "navigation", "scatter", "outliers")
+
+
+def _vec(name: str, v: Any, n: int) -> np.ndarray:
+    a = np.asarray(v, dtype=float)
+    if a.shape != (n,):
+        raise ValueError(f"{name}: expected {n} numbers, got shape {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"{name}: contains non-finite values {a.tolist()}")
+    return a
+
+
+class Simulator:
+    """A vehicle, its world, its sensors and its sonar, stepped on integer-ms ticks.
+
+    Parameters
+    ----------
+    params : dict
+        Vehicle parameters (keys of :data:`sim.params.DEFAULT_PARAMS`; overrides allowed).
+    world : sim.world.World
+        Walls, floor, current (uniform, NED) and waves (a :mod:`sim.waves` field or None).
+    eta0 : array-like, shape (6,)
+        Initial pose of CO, NED m and rad.
+    nu0 : array-like, shape (6,)
+        Initial body velocity, m/s and rad/s.
+    seed : int
+        Root of every random stream (see module docstring).
+    sensors_config : SensorConfig, dict or None
+        For :class:`sim.sensors.SensorSuite` (None: its defaults). ``False``: no sensors.
+    sonar_config : SonarConfig, dict or None
+        For :class:`sim.sonar.SonarRenderer` (None: its defaults). ``False``: no sonar.
+    dt : float or None
+        Physics step, s (default 0.01 s, see :mod:`sim.dynamics`).
+    thruster_lag : bool
+        First-order thruster lag with time constant ``T_thr``.
+    lever_arm : array-like, shape (3,)
+        Sonar head position from CO, body frame, m.
+    """
+
+    def __init__(self, params: dict, world: World, eta0, nu0, seed: int,
+                 sensors_config: Any = None, sonar_config: Any = None, dt: float | None = None,
+                 thruster_lag: bool = True, lever_arm=SONAR_LEVER_ARM):
+        if not isinstance(world, World):
+            raise ValueError(f"world: expected sim.world.World, got {type(world).__name__}")
+        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+            raise ValueError(f"seed: {seed!r} must be a non-negative int")
+        self.params = make_params(params)
+        self.world = world
+        self.seed = int(seed)
+        self.lever_arm = _vec("lever_arm", lever_arm, 3)
+        children = np.random.SeedSequence(self.seed).spawn(len(RNG_STREAMS))
+        self._rngs = {name: np.random.default_rng(ss) for name, ss in zip(RNG_STREAMS, children)}
+
+        waves = world.waves
+        if waves is None:
+            comps = WaveComponents.calm()
+        elif hasattr(waves, "realise"):
+            comps = waves.realise(self._rngs["waves"])
+        else:
+            raise ValueError(f"world.waves: {type(waves).__name__} is not a sim.waves field")
+        self.wave_components = comps
+        self._model = VehicleModel(self.params, _vec("eta0", eta0, 6), _vec("nu0", nu0, 6), dt,
+                                   thruster_lag=thruster_lag,
+                                   current_ned=world.current.velocity_ned(), waves=comps)
+        self.dt = self._model.dt
+        self.dt_ms = self._model.dt_ms
+        self._tau_max = np.asarray(self.params["tau_max"], dtype=float)
+        self._tau_cmd = np.zeros(4)
+        self._armed = False
+        self.saturated = np.zeros(4, dtype=bool)
+
+        self.sensors = self._make_sensors(sensors_config)
+        self.sonar = self._make_sonar(sonar_config)
+        if self.sonar is not None:
+            period_ms = 1000.0 / float(self.sonar.rate_hz)
+            self._sonar_period_ms = period_ms
+            self._sonar_latency_ms = int(round(float(self.sonar.latency_s) * 1000.0))
+            self._next_capture_ms = 0.0
+        self._pending: deque[tuple[int, SonarFrame]] = deque()
+        self._out: list = []
+        self._after_tick()
+
+    # ------------------------------------------------------------------ construction helpers
+    def _make_sensors(self, cfg: Any):
+        if cfg is False:
+            return None
+        try:
+            from sim import sensors as sensors_mod
+        except ImportError:
+            if cfg is not None:
+                raise
+            return None
+        if isinstance(cfg, dict):
+            cfg = sensors_mod.SensorConfig.from_dict(cfg)
+        return sensors_mod.SensorSuite(cfg, self._rngs["navigation"])
+
+    def _make_sonar(self, cfg: Any):
+        if cfg is False:
+            return None
+        try:
+            from sim import sonar as sonar_mod
+        except ImportError:
+            if cfg is not None:
+                raise
+            return None
+        if isinstance(cfg, dict):
+            cfg = sonar_mod.SonarConfig.from_dict(cfg)
+        return sonar_mod.SonarRenderer(cfg, self._rngs["sonar"])
+
+    def rng(self, name: str) -> np.random.Generator:
+        """The generator of one named stream (:data:`RNG_STREAMS`)."""
+        if name not in self._rngs:
+            raise ValueError(f"unknown random stream {name!r}; known: {', '.join(RNG_STREAMS)}")
+        return self._rngs[name]
+
+    # ------------------------------------------------------------------ state
+    @property
+    def k(self) -> int:
+        """Tick counter."""
+        return self._model.k
+
+    @property
+    def t(self) -> float:
+        """Simulation time, s (k dt)."""
+        return self._model.t
+
+    @property
+    def eta(self) -> np.ndarray:
+        """Pose of CO, NED (6,): x, y, z m; phi, theta, psi rad (psi wrapped to [-pi, pi))."""
+        return self._model.x[0:6].copy()
+
+    @property
+    def nu(self) -> np.ndarray:
+        """Body velocity over ground (6,): u, v, w m/s; p, q, r rad/s."""
+        return self._model.x[6:12].copy()
+
+    @property
+    def nu_dot(self) -> np.ndarray:
+        """Body acceleration d nu / dt at the current state and command (6,)."""
+        return self._model.derivative()[6:12]
+
+    @property
+    def thrust(self) -> np.ndarray:
+        """Thrust actually produced in X, Y, Z (N), N (N m) (after the lag), shape (4,)."""
+        if self._model.thruster_lag:
+            return self._model.x[12:16].copy()
+        return self._model.tau6[list(ACTUATED)].copy()
+
+    @property
+    def tau_command(self) -> np.ndarray:
+        """Held command after saturation and the arm state, X, Y, Z, N, shape (4,)."""
+        return self._model.tau6[list(ACTUATED)].copy()
+
+    def sonar_pose(self) -> np.ndarray:
+        """Pose of the sonar head (6,): CO position moved by the lever arm, same attitude."""
+        eta = self._model.x[0:6]
+        p = eta[0:3] + J1(eta[3:6]) @ self.lever_arm
+        return np.concatenate([p, eta[3:6]])
+
+    def wall_truth(self) -> WallTruth | None:
+        """True distance and wall-relative yaw of the sonar point to ``world.nearest_wall_ahead``.
+
+        Returns None when no wall is ahead.
+        """
+        ps = self.sonar_pose()
+        wall = self.world.nearest_wall_ahead(ps[:2], float(ps[5]))
+        if wall is None:
+            return None
+        return WallTruth(wall.distance(ps[:2]), wall.relative_yaw(float(ps[5])))
+
+    # ------------------------------------------------------------------ commands
+    @property
+    def armed(self) -> bool:
+        """Thrusters armed. Disarmed always means zero thrust."""
+        return self._armed
+
+    @armed.setter
+    def armed(self, value: bool) -> None:
+        self.arm() if value else self.disarm()
+
+    def arm(self) -> None:
+        """Arm: the next :meth:`set_tau` takes effect (the held command stays zero until then)."""
+        self._armed = True
+
+    def disarm(self) -> None:
+        """Disarm: command and produced thrust are zeroed at once (thrusters unpowered)."""
+        self._armed = False
+        self._tau_cmd[:] = 0.0
+        self.saturated[:] = False
+        self._model.reset_thrust()
+
+    def set_tau(self, tau4) -> None:
+        """Set the X, Y, Z (N), N (N m) command, held from the next tick.
+
+        Saturated per axis to ``tau_max`` before integration; ignored (zero) while disarmed.
+
+        Raises
+        ------
+        ValueError
+            If ``tau4`` is not 4 finite numbers (the previous command then stays in force).
+        """
+        tau = _vec("tau", tau4, 4)
+        sat = np.clip(tau, -self._tau_max, self._tau_max)
+        if not self._armed:
+            self._tau_cmd[:] = 0.0
+            self.saturated[:] = False
+            return
+        self.saturated = np.abs(tau) > self._tau_max
+        self._tau_cmd[:] = sat
+        tau6 = np.zeros(6)
+        tau6[list(ACTUATED)] = sat
+        self._model.set_command(tau6)
+
+    # ------------------------------------------------------------------ stepping
+    def step(self, n: int = 1) -> None:
+        """Advance ``n`` physics ticks, sampling sensors after each."""
+        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 0:
+            raise ValueError(f"step: n={n!r} must be a non-negative int")
+        if not self._armed:
+            self._model.tau6[:] = 0.0
+        for _ in range(int(n)):
+            self._model.step()
+            self._after_tick()
+
+    def _after_tick(self) -> None:
+        t = self._model.t
+        if self.sensors is not None:
+            eta = self._model.x[0:6].copy()
+            nu = self._model.x[6:12].copy()
+            self._out.extend(self.sensors.sample(t, eta, nu, self.world))
+        if self.sonar is not None:
+            t_ms = self._model.k * self.dt_ms
+            if t_ms >= self._next_capture_ms - 1e-9:
+                frame = self.sonar.render(t, self.sonar_pose(), self.world)
+                if frame.truth is None:
+                    truth = self.wall_truth()
+                    if truth is not None:
+                        frame = dataclasses.replace(frame, truth=truth)
+                self._pending.append((t_ms + self._sonar_latency_ms, frame))
+                while self._next_capture_ms <= t_ms + 1e-9:
+                    self._next_capture_ms += self._sonar_period_ms
+            while self._pending and self._pending[0][0] <= t_ms:
+                self._out.append(self._pending.popleft()[1])
+
+    def drain(self) -> list:
+        """Samples produced since the last drain, in arrival order, each stamped with its
+        measurement time (sonar frames: capture time; they arrive ``latency_s`` later)."""
+        out, self._out = self._out, []
+        return out

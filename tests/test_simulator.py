@@ -1,0 +1,223 @@
+"""Simulator (sim/simulator.py) and SimLink (sim/link.py): commands, clock, truth, determinism."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from core.link import Link
+from core.messages import SonarFrame
+from sim.link import SimLink
+from sim.params import DEFAULT_PARAMS
+from sim.simulator import RNG_STREAMS, Simulator
+from sim.waves import JonswapSea, medium
+from sim.world import Current, Wall, World
+
+WALL_WORLD = World((Wall((3.0, 0.0), 0.0),), 4.0)
+ETA0 = np.array([0.0, 0.0, 0.75, 0.0, 0.0, 0.0])
+
+
+def _bare(world=WALL_WORLD, **kw) -> Simulator:
+    """A simulator without sensors or sonar: dynamics, command path and clock only."""
+    return Simulator(DEFAULT_PARAMS, world, ETA0, np.zeros(6), 1, sensors_config=False,
+                     sonar_config=False, **kw)
+
+
+def test_disarmed_simulator_applies_zero_thrust_whatever_it_is_sent():
+    s = _bare()
+    assert not s.armed
+    s.set_tau([40.0, 20.0, 40.0, 8.0])
+    s.step(200)
+    assert np.all(s.tau_command == 0.0) and np.all(s.thrust == 0.0)
+    assert np.abs(s.eta - ETA0).max() < 1e-12
+
+
+def test_disarm_cuts_thrust_at_once_even_with_lag():
+    s = _bare()
+    s.arm()
+    s.set_tau([30.0, 0, 0, 4.0])
+    s.step(100)
+    assert s.thrust[0] == pytest.approx(30.0 * (1 - math.exp(-1.0 / 0.15)), rel=1e-6)
+    s.disarm()
+    assert np.all(s.thrust == 0.0) and np.all(s.tau_command == 0.0)
+    u = s.nu[0]
+    s.step(50)
+    assert s.nu[0] < u  # coasting down under drag only
+    s.arm()
+    s.step(10)
+    assert np.all(s.thrust == 0.0)  # re-arming does not resurrect the old command
+
+
+def test_command_saturated_per_axis_to_tau_max_before_integration():
+    s = _bare(thruster_lag=False)
+    s.arm()
+    s.set_tau([100.0, -25.0, 10.0, -9.0])
+    assert np.allclose(s.tau_command, [40.0, -20.0, 10.0, -8.0])
+    assert list(s.saturated) == [True, True, False, True]
+    s.step(1)
+    # the integrated force is the saturated one: first-step surge acceleration 40 N / 52 kg
+    assert s.nu[0] / s.dt == pytest.approx(40.0 / 52.0, rel=0.02)
+
+
+def test_terminal_surge_at_tau_max_is_0p72_m_s():
+    s = _bare(world=World((), 4.0))
+    s.arm()
+    s.set_tau([400.0, 0, 0, 0])
+    s.step(6000)
+    assert s.nu[0] == pytest.approx(0.72, abs=0.005)
+
+
+def test_bad_command_is_rejected_and_previous_command_kept():
+    s = _bare()
+    s.arm()
+    s.set_tau([10.0, 0, 0, 0])
+    with pytest.raises(ValueError, match="tau"):
+        s.set_tau([1.0, 2.0, 3.0])
+    with pytest.raises(ValueError, match="non-finite"):
+        s.set_tau([1.0, float("nan"), 0, 0])
+    assert np.allclose(s.tau_command, [10.0, 0, 0, 0])
+
+
+def test_clock_is_integer_ms_ticks():
+    s = _bare(dt=0.02)
+    s.step(50_000)
+    assert s.k == 50_000 and s.t == 1000.0
+    with pytest.raises(ValueError, match="whole number"):
+        _bare(dt=0.0125)
+
+
+def test_wall_truth_is_measured_at_the_sonar_lever_arm():
+    s = _bare(world=World((Wall((3.0, 0.0), 0.0),), 4.0))
+    tr = s.wall_truth()
+    assert tr.x == pytest.approx(3.0 - 0.35) and tr.psi == pytest.approx(0.0)
+    eta0 = np.array([0.0, 0.0, 0.75, 0.0, 0.0, math.radians(20.0)])
+    s2 = Simulator(DEFAULT_PARAMS, World((Wall((3.0, 0.0), 0.0),), 4.0), eta0, np.zeros(6), 1,
+                   sensors_config=False, sonar_config=False)
+    tr2 = s2.wall_truth()
+    assert tr2.x == pytest.approx(3.0 - 0.35 * math.cos(math.radians(20.0)))
+    assert math.degrees(tr2.psi) == pytest.approx(20.0)
+    assert _bare(world=World((Wall((-3.0, 0.0), 180.0),), 4.0)).wall_truth() is None
+
+
+def test_nu_dot_matches_finite_difference_of_nu():
+    s = _bare(thruster_lag=False)
+    s.arm()
+    s.set_tau([20.0, 5.0, -3.0, 1.0])
+    s.step(30)
+    a = s.nu_dot
+    nu0 = s.nu
+    s.step(1)
+    assert np.allclose((s.nu - nu0) / s.dt, a, rtol=0.02, atol=1e-4)
+
+
+def test_current_in_the_world_carries_the_vehicle():
+    s = _bare(world=World((), 4.0, Current(0.2, 90.0)))
+    s.step(6000)
+    assert s.eta[1] > 9.0 and abs(s.eta[0]) < 0.05
+
+
+def test_random_streams_spawned_in_documented_order():
+    s = _bare()
+    assert RNG_STREAMS == ("waves", "sonar", "navigation", "scatter", "outliers")
+    ref = np.random.SeedSequence(1).spawn(5)
+    for name, ss in zip(RNG_STREAMS, ref):
+        assert s.rng(name).random() == np.random.default_rng(ss).random()
+    with pytest.raises(ValueError, match="bogus"):
+        s.rng("bogus")
+
+
+def test_jonswap_world_is_deterministic_per_seed_and_differs_between_seeds():
+    world = World((Wall((3.0, 0.0), 0.0),), 4.0, waves=JonswapSea(0.15, 1.5))
+    runs = []
+    for seed in (5, 5, 6):
+        s = Simulator(DEFAULT_PARAMS, world, ETA0, np.zeros(6), seed, sensors_config=False,
+                      sonar_config=False)
+        s.step(1000)
+        runs.append(np.concatenate([s.eta, s.nu]))
+    assert np.array_equal(runs[0], runs[1])
+    assert np.abs(runs[0] - runs[2]).max() > 1e-4
+
+
+def test_medium_waves_move_a_station_keeping_vehicle_by_the_orbit():
+    s = _bare(world=World((Wall((3.0, 0.0), 0.0),), 4.0, waves=medium()), thruster_lag=False)
+    xs = []
+    for _ in range(3000):
+        s.step()
+        xs.append(s.eta[0])
+    xs = np.array(xs[1000:])
+    assert 0.015 < (xs.max() - xs.min()) / 2 < 0.03  # orbit radius 0.0196 m
+
+
+# ---------------------------------------------------------------- SimLink
+def test_simlink_is_a_link_and_advances_whole_ticks():
+    s = _bare()
+    link = SimLink(s)
+    assert isinstance(link, Link)
+    link.advance(0.1)
+    assert s.k == 10 and link.now() == pytest.approx(0.1)
+    with pytest.raises(ValueError, match="whole number"):
+        link.advance(0.015)
+    with pytest.raises(ValueError, match="dt"):
+        link.advance(-1.0)
+
+
+def test_simlink_disarmed_means_zero_thrust_and_close_disarms():
+    s = _bare()
+    link = SimLink(s)
+    link.send_tau(np.array([20.0, 0, 0, 0]))
+    link.advance(1.0)
+    assert not link.armed and np.abs(s.nu).max() == 0.0
+    link.arm()
+    link.send_tau(np.array([20.0, 0, 0, 0]))
+    link.advance(1.0)
+    assert link.armed and s.nu[0] > 0.1
+    link.close()
+    assert not s.armed and np.all(s.thrust == 0)
+    assert all(not h.connected for h in link.health().values())
+
+
+def test_simlink_thruster_health_tracks_command_rate_and_staleness():
+    link = SimLink(_bare())
+    link.arm()
+    for _ in range(30):
+        link.send_tau(np.zeros(4))
+        link.advance(0.1)
+    h = link.health()["thrusters"]
+    assert h.rate_hz == pytest.approx(10.0, rel=1e-6) and not h.stale
+    link.advance(1.5)
+    h = link.health()["thrusters"]
+    assert h.stale and h.age_s == pytest.approx(1.6)
+    assert link.health()["dvl"].age_s == math.inf
+
+
+# ---------------------------------------------------------------- with the sonar renderer
+def test_sonar_frames_arrive_after_latency_stamped_with_capture_time():
+    sonar = pytest.importorskip("sim.sonar")
+    s = Simulator(DEFAULT_PARAMS, WALL_WORLD, ETA0, np.zeros(6), 3, sensors_config=False,
+                  sonar_config=sonar.SonarConfig(rate_hz=2.0, latency_s=0.2))
+    link = SimLink(s)
+    arrivals = []
+    for _ in range(30):  # 3 s in 0.1 s control periods
+        link.advance(0.1)
+        for f in link.poll():
+            if isinstance(f, SonarFrame):
+                arrivals.append((link.now(), f))
+    caps = [f.t for _, f in arrivals]
+    assert caps == pytest.approx([0.0, 0.5, 1.0, 1.5, 2.0, 2.5])
+    for t_arr, f in arrivals:
+        assert t_arr == pytest.approx(f.t + 0.2)
+        assert f.truth.x == pytest.approx(3.0 - 0.35, abs=1e-6)  # at rest, facing the wall
+    assert link.health()["sonar"].rate_hz == pytest.approx(2.0)
+
+
+def test_sonar_images_deterministic_for_a_seed():
+    pytest.importorskip("sim.sonar")
+    imgs = []
+    for seed in (9, 9, 10):
+        s = Simulator(DEFAULT_PARAMS, WALL_WORLD, ETA0, np.zeros(6), seed, sensors_config=False)
+        s.step(60)
+        frames = [f for f in s.drain() if isinstance(f, SonarFrame)]
+        imgs.append(np.stack([f.image for f in frames]))
+    assert np.array_equal(imgs[0], imgs[1])
+    assert not np.array_equal(imgs[0], imgs[2])
