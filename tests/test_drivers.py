@@ -110,10 +110,12 @@ def test_gyro_pty_closed_and_reopened_reconnects_and_resumes(gyro_pair):
     dev.replug()
     assert wait_for(lambda: drv.port.opens == 2, 3.0)
     assert wait_for(lambda: b"RRR" in dev.read(), 1.0)  # mode command re-sent after reopen
+    n0 = drv.records
     for v in (5.0, 6.0, 7.0):
         dev.write(encode_dsp3000(v))
-    assert wait_for(lambda: drv.records >= 3, 2.0)
-    r = [x.r for x in drv.drain()]
+    got = []
+    assert wait_for(lambda: got.extend(drv.drain()) or (got and got[-1].r == np.radians(7.0)), 2.0)
+    r = [x.r for x in got]
     np.testing.assert_allclose(r[-2:], np.radians([6.0, 7.0]))  # first record after reopen may be skipped (resync)
     assert np.radians(9.0) not in r
     assert drv.health_at(time.monotonic()).connected
