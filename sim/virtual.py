@@ -629,7 +629,7 @@ class VirtualVehicle:
         self.rates = (0.0, 0.0, 0.0)
         self.dvl_last = None
         self.truth = None  # latest WallTruth from a rendered frame, with its sim time
-        self.truth_log: list[tuple[float, float, float]] = []  # (wall t, x, psi)
+        self.truth_log: list[tuple[float, float, float, float]] = []  # (wall t, x, psi, z) at 10 Hz
         self.dvl_ensembles = 0
         self.frames_rendered = 0
         self.sim_t = 0.0
@@ -659,6 +659,8 @@ class VirtualVehicle:
         self.dvl_ensembles += 1
 
     def _handle_samples(self, samples, dt: float) -> None:
+        """Feed the devices: sensor-suite samples when the simulator has a suite (noise, rates
+        and dropouts as modelled there), else the true state (noise-free)."""
         from core.messages import (AttitudeSample, DepthSample, DvlSample, GyroSample,
                                    SonarFrame)
         gyro_r = None
@@ -668,25 +670,35 @@ class VirtualVehicle:
                     gyro_r = s.r
             elif isinstance(s, DvlSample):
                 self.dvl_last = s
+                self._emit_dvl(s)
             elif isinstance(s, DepthSample):
                 self.depth = s.z
             elif isinstance(s, AttitudeSample):
                 self.attitude = (s.phi, s.theta, s.psi)
             elif isinstance(s, SonarFrame):
                 self.frames_rendered += 1
-                if s.truth is not None:
-                    self.truth = s.truth
-                    self.truth_log.append((time.monotonic(), s.truth.x, s.truth.psi))
                 self.sonar.serve(s)
-        if gyro_r is not None:
+        sim = self.simulator
+        if sim.sensors is None:  # no sensor models: the devices report the true state
+            eta, nu = sim.eta, sim.nu
+            self.attitude = (float(eta[3]), float(eta[4]), float(eta[5]))
+            self.depth = float(eta[2])
+            gyro_r = float(nu[5])
+            self.rates = (float(nu[3]), float(nu[4]), float(nu[5]))
+            if self.sim_t + 1e-9 >= self._next_dvl:
+                self._emit_dvl(DvlSample(self.sim_t, float(nu[0]), float(nu[1]), float(nu[2]),
+                                         altitude=float(sim.world.floor_depth - eta[2])))
+                self._next_dvl += self.dvl_period
+        elif gyro_r is not None:
             self.rates = (0.0, 0.0, gyro_r)
         self.gyro.feed(self.rates[2], dt, self.sim_t)
-        if self.sim_t + 1e-9 >= self._next_dvl and self.dvl_last is not None:
-            self._emit_dvl(self.dvl_last)
-            self._next_dvl += self.dvl_period
         if self.sim_t + 1e-9 >= self._next_att:
             self.mav.publish(*self.attitude, *self.rates, self.depth)
             self._next_att += 0.1  # ATTITUDE and SCALED_PRESSURE2 at 10 Hz
+            tr = sim.wall_truth()
+            if tr is not None:
+                self.truth = tr
+                self.truth_log.append((time.monotonic(), tr.x, tr.psi, float(sim.eta[2])))
 
     def step(self) -> None:
         """One pacing tick: thrust from the autopilot, advance, serve the devices."""
