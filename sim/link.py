@@ -71,9 +71,8 @@ class SimLink:
             raise ValueError(f"advance: dt={dt!r} s is not a whole number of {self.sim.dt_ms} ms ticks")
         if self._closed:
             raise RuntimeError("advance: link is closed")
-        for _ in range(n):
-            self.sim.step()
-            self._collect()
+        self.sim.step(n)
+        self._collect()
 
     def _collect(self) -> None:
         new = self.sim.drain()

@@ -221,3 +221,53 @@ def test_sonar_images_deterministic_for_a_seed():
         imgs.append(np.stack([f.image for f in frames]))
     assert np.array_equal(imgs[0], imgs[1])
     assert not np.array_equal(imgs[0], imgs[2])
+
+
+# ---------------------------------------------------------------- with the sensor suite
+def test_sensor_samples_flow_through_simlink_at_their_rates():
+    sensors = pytest.importorskip("sim.sensors")
+    from core.messages import AttitudeSample, DepthSample, DvlSample, GyroSample
+    s = Simulator(DEFAULT_PARAMS, WALL_WORLD, ETA0, np.zeros(6), 4,
+                  sensors_config=sensors.SensorConfig(), sonar_config=False)
+    link = SimLink(s)
+    got = []
+    for _ in range(30):
+        link.advance(0.1)
+        got.extend(link.poll())
+    by = {c: [x for x in got if isinstance(x, c)] for c in (DvlSample, GyroSample, AttitudeSample, DepthSample)}
+    cfg = s.sensors.config
+    for cls, rate in ((DvlSample, cfg.dvl_rate_hz), (GyroSample, cfg.gyro_rate_hz),
+                      (AttitudeSample, cfg.attitude_rate_hz), (DepthSample, cfg.depth_rate_hz)):
+        ts = np.array([x.t for x in by[cls]])
+        assert np.all(np.diff(ts) > 0) and ts[-1] <= 3.0 + 1e-9
+        assert np.allclose(np.diff(ts), 1.0 / rate)  # stamped on the measurement grid
+    h = link.health()
+    assert h["gyro"].rate_hz == pytest.approx(cfg.gyro_rate_hz, rel=1e-6)
+    assert h["dvl"].rate_hz == pytest.approx(cfg.dvl_rate_hz, rel=1e-6)
+    assert not any(h[d].stale for d in ("dvl", "gyro", "attitude", "depth"))
+    # depth at rest reads the true 0.75 m within its noise
+    z = np.array([x.z for x in by[DepthSample]])
+    assert abs(z.mean() - 0.75) < 0.005
+
+
+def test_full_simulator_is_deterministic_for_a_seed():
+    pytest.importorskip("sim.sensors")
+    pytest.importorskip("sim.sonar")
+    world = World((Wall((3.0, 0.0), 0.0),), 4.0, waves=JonswapSea(0.15, 1.5))
+
+    def run(seed):
+        s = Simulator(DEFAULT_PARAMS, world, ETA0, np.zeros(6), seed)
+        s.arm()
+        s.set_tau([5.0, 1.0, 0.0, 0.5])
+        s.step(120)
+        out = []
+        for x in s.drain():
+            if isinstance(x, SonarFrame):
+                out.append(("sonar", x.t, x.image.tobytes()))
+            else:
+                out.append(repr(x))
+        return out, s.eta.tobytes()
+
+    a, b, c = run(21), run(21), run(22)
+    assert a == b
+    assert a != c
