@@ -132,3 +132,12 @@ def test_simple_fire_53_and_89_bytes_round_trip():
         encode_simple_fire(ping_rate=9)
     with pytest.raises(DecodeError, match="expected payloadSize 37, got 36"):
         decode_simple_fire(w[:10] + struct.pack("<I", 36) + w[14:])
+
+
+def test_false_sync_claiming_megabytes_does_not_hold_back_a_ping(shared):
+    one = (shared / "data/sonar/one_ping_8bit.raw").read_bytes()
+    fake = struct.pack("<HHHHHIH", 0x4F53, 0, 0, 0x23, 1, 10_000_000, 0)
+    s = OculusStream()
+    out = s.feed(fake + one)
+    assert len(out) == 1 and out[0].ping_id == 415323
+    assert s.errors == 1 and "false sync" in s.last_error and s.skipped_bytes == len(fake)

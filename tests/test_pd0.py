@@ -255,3 +255,17 @@ def test_build_ensemble_round_trips_body_velocity_and_high_range_bytes():
     lost = decode_pd0(encode_pd0(build_ensemble(ensemble_number=1, time=t, u=0, v=0, w=0, ranges_m=2.0,
                                                 valid=False)))
     assert lost.bottom.velocity_mm_s == (BAD_VELOCITY,) * 4 and not to_dvl_sample(lost, 0.0).valid
+
+
+def test_false_sync_with_plausible_length_does_not_hold_back_real_ensembles(shared):
+    data = (shared / "data/dvl/adcp_auv_51.pd0").read_bytes()
+    n = 432
+    # garbage shaped like a PD0 header claiming 60000 bytes, then two real ensembles
+    fake = struct.pack("<2BHBB2H", 0x7F, 0x7F, 60000, 0, 2, 10, 500)
+    s = Pd0Stream()
+    out = []
+    for i in range(0, 2 * n + len(fake), 7):
+        out += s.feed((fake + data[:2 * n])[i:i + 7])
+    # the first real ensemble is released as soon as it is complete, not after 60 kB
+    assert [e.ensemble_number for e in out] == [14, iter_pd0(data[n:2 * n])[0].ensemble_number]
+    assert s.errors == 1 and "false sync" in s.last_error and s.skipped_bytes == len(fake)

@@ -305,12 +305,43 @@ class OculusStream:
         self.ignored = 0
         self.messages = 0
         self.last_error = ""
+        self._la_len = 0
+
+    def _look_ahead_due(self) -> bool:
+        """Throttle the false-sync look-ahead to when the buffer grew by 25 % (and at least
+        64 bytes) since the last one, so feeding one byte at a time stays linear."""
+        n = len(self._buf)
+        if n < self._la_len + max(64, self._la_len // 4):
+            return False
+        self._la_len = n
+        return True
 
     def _reject(self, msg: str) -> None:
+        self._la_len = 0
         self.errors += 1
         self.last_error = msg
         del self._buf[0]
         self.skipped_bytes += 1
+
+    def _later_message_complete(self, total: int) -> bool:
+        """Is there a complete, decodable ping or fire message starting inside the ``total``
+        bytes the candidate at 0 claims? Then the candidate is a false sync (see Pd0Stream)."""
+        buf = self._buf
+        j = buf.find(SYNC, 1)
+        while 0 < j < total:
+            if len(buf) >= j + HEADER_BYTES:
+                oid, _s, _d, mid, _v, size, _sp = _HEADER.unpack_from(buf, j)
+                end = j + HEADER_BYTES + size
+                if oid == OCULUS_ID and size <= self._max and len(buf) >= end and \
+                        mid in (MSG_SIMPLE_PING_RESULT, MSG_SIMPLE_FIRE):
+                    try:
+                        (decode_simple_ping if mid == MSG_SIMPLE_PING_RESULT else decode_simple_fire)(
+                            bytes(buf[j:end]))
+                        return True
+                    except DecodeError:
+                        pass
+            j = buf.find(SYNC, j + 1)
+        return False
 
     def feed(self, data: bytes) -> list[OculusPing | OculusFire]:
         """Append ``data``; return the pings and fire messages completed by it."""
@@ -327,6 +358,7 @@ class OculusStream:
             if i:
                 self.skipped_bytes += i
                 del buf[:i]
+                self._la_len = 0
             if len(buf) < HEADER_BYTES:
                 return out
             h = decode_header(buf)
@@ -335,6 +367,10 @@ class OculusStream:
                 continue
             total = HEADER_BYTES + h.payload_size
             if len(buf) < total:
+                if self._look_ahead_due() and self._later_message_complete(total):
+                    self._reject(f"Oculus header claims {total} bytes but a valid message starts "
+                                 f"inside them: false sync")
+                    continue
                 return out
             try:
                 if h.msg_id == MSG_SIMPLE_PING_RESULT:
@@ -347,6 +383,7 @@ class OculusStream:
                 self._reject(str(e))
                 continue
             del buf[:total]
+            self._la_len = 0
             if rec is None:
                 self.ignored += 1
             else:

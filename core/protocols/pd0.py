@@ -481,13 +481,43 @@ class Pd0Stream:
         self.skipped_bytes = 0
         self.ensembles = 0
         self.last_error = ""
+        self._la_len = 0
         self._max = max_bytes
 
+    def _look_ahead_due(self) -> bool:
+        """Throttle the false-sync look-ahead to when the buffer grew by 25 % (and at least
+        64 bytes) since the last one, so feeding one byte at a time stays linear."""
+        n = len(self._buf)
+        if n < self._la_len + max(64, self._la_len // 4):
+            return False
+        self._la_len = n
+        return True
+
     def _reject(self, msg: str) -> None:
+        self._la_len = 0
         self.errors += 1
         self.last_error = msg
         del self._buf[0]
         self.skipped_bytes += 1
+
+    def _later_frame_complete(self, n: int) -> bool:
+        """While waiting for the N + 2 bytes the candidate at 0 claims: is there a complete
+        ensemble with a good checksum starting inside them? Real ensembles never overlap, so
+        the candidate is then a false sync (garbage with 7F 7F and a plausible length); this
+        bounds the delay a false sync causes to about one real ensemble."""
+        buf = self._buf
+        j = buf.find(SYNC, 1)
+        while 0 < j < n + 2:
+            if len(buf) >= j + 6:
+                try:
+                    nj, _ = _check_header(memoryview(buf)[j:])
+                except DecodeError:
+                    nj = None
+                if nj is not None and len(buf) >= j + nj + 2 and \
+                        checksum(memoryview(buf)[j:j + nj]) == struct.unpack_from("<H", buf, j + nj)[0]:
+                    return True
+            j = buf.find(SYNC, j + 1)
+        return False
 
     def feed(self, data: bytes) -> list[Pd0Ensemble]:
         """Append ``data`` and return the ensembles completed by it, in order."""
@@ -505,6 +535,7 @@ class Pd0Stream:
             if i:
                 self.skipped_bytes += i
                 del buf[:i]
+                self._la_len = 0
             if len(buf) < 6:
                 return out
             k = buf[5]
@@ -516,6 +547,10 @@ class Pd0Stream:
                 self._reject(str(e))
                 continue
             if len(buf) < n + 2:
+                if self._look_ahead_due() and self._later_frame_complete(n):
+                    self._reject(f"PD0 header at a 7F 7F claims {n + 2} bytes but a valid ensemble "
+                                 f"starts inside it: false sync")
+                    continue
                 return out
             try:
                 ens = decode_pd0(buf)
@@ -523,6 +558,7 @@ class Pd0Stream:
                 self._reject(str(e))
                 continue
             del buf[: n + 2]
+            self._la_len = 0
             self.ensembles += 1
             out.append(ens)
 
