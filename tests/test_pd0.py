@@ -269,3 +269,12 @@ def test_false_sync_with_plausible_length_does_not_hold_back_real_ensembles(shar
     # the first real ensemble is released as soon as it is complete, not after 60 kB
     assert [e.ensemble_number for e in out] == [14, iter_pd0(data[n:2 * n])[0].ensemble_number]
     assert s.errors == 1 and "false sync" in s.last_error and s.skipped_bytes == len(fake)
+
+
+def test_three_beam_solution_is_valid_with_altitude_from_three_ranges(shared):
+    ens = iter_pd0((shared / "data/dvl/NE051400.PD0").read_bytes())
+    e = next(x for x in ens if x.variable.ensemble_number == 31)
+    assert e.bottom.range_cm == (7088, 7135, 6403, 0) and e.bottom.velocity_mm_s[3] == BAD_VELOCITY
+    s = to_dvl_sample(e, 0.0)
+    assert s.valid and s.altitude == pytest.approx((70.88 + 71.35 + 64.03) / 3)
+    assert math.hypot(s.u, s.v, s.w) == pytest.approx(math.hypot(0.018, 0.304, 0.419))
