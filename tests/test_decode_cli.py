@@ -106,3 +106,14 @@ def test_sonarservo_entry_point_runs_decode(shared):
     assert p.returncode == 0, p.stderr
     rec = json.loads(p.stdout.splitlines()[0])
     assert rec["bottom"]["velocity_mm_s"] == [-32768] * 4 and rec["bottom"]["velocity"] == [None] * 4
+
+
+def test_zero_padding_between_pd0_ensembles_is_a_warning_not_an_error(shared, tmp_path, capsys):
+    data = (shared / "data/dvl/adcp_auv_51.pd0").read_bytes()
+    p = tmp_path / "padded.pd0"
+    p.write_bytes(b"".join(data[i:i + 432] + b"\x00\x00" for i in range(0, 432 * 4, 432)))
+    rc, recs, err = run(capsys, "pd0", str(p))
+    assert rc == 0 and len(recs) == 4 and [r["offset"] for r in recs] == [0, 434, 868, 1302]
+    assert "offset 432: warning: 2 bytes between records skipped" in err and "4 records, 0 errors, 4 gaps" in err
+    rc, recs, _ = run(capsys, "pd0", str(p), "--limit", "2")
+    assert rc == 0 and len(recs) == 2

@@ -617,7 +617,10 @@ def to_dvl_sample(ens: Pd0Ensemble, t: float, mounting_deg: float = 0.0,
         Yaw of the DVL's forward axis from the body x axis, deg, clockwise seen from above
         positive (a rotation about body z): ``v_body = Rz(mounting) v_dvl``.
     attitude : (phi, theta, psi) in rad, optional
-        Vehicle attitude for earth-frame data; default: the ensemble's roll, pitch, heading.
+        Vehicle attitude for earth-frame data; default: the ensemble's roll, pitch, heading
+        taken as ZYX Euler angles (RDI's pitch/roll sign conventions depend on the
+        orientation and are **uncertain** here: the speed is preserved either way, the
+        split between u, v, w for a tilted vehicle needs checking on the hardware).
 
     Returns
     -------
