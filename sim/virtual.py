@@ -581,13 +581,17 @@ class VirtualVehicle:
         Output rates of the DVL (PD0 ensembles) and the DSP-3000.
     step_s : float
         Simulation step per pacing tick, s (the simulator's own physics dt must divide it).
+    truth_out : path or None
+        CSV of the true wall distance/yaw/depth at 10 Hz (``t_monotonic,sim_t,x,psi,z,armed``)
+        for scoring a run from outside; never sent to the core.
     """
 
     def __init__(self, scenario: str = "paper-calm", run_dir: str | os.PathLike | None = None, *,
                  speed: float = 1.0, seed: int | None = None, keller_echo: bool = False,
                  signing_key: bytes | None = None, signing_key_file: str = "",
                  dvl_hz: float = 5.0, gyro_hz: float = 100.0, step_s: float = 0.01,
-                 rho: float = 1000.0, p_atm_bar: float = 1.01325) -> None:
+                 rho: float = 1000.0, p_atm_bar: float = 1.01325,
+                 truth_out: str | os.PathLike | None = None) -> None:
         import tempfile
 
         from core.drivers.mavlink import ManualScaling
@@ -639,6 +643,10 @@ class VirtualVehicle:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.sonar_latency_s = float(getattr(getattr(self.simulator, "sonar", None), "latency_s", 0.0) or 0.0)
+        self.truth_out = None
+        if truth_out is not None:  # scoring only: the core never sees this
+            self.truth_out = open(truth_out, "w")
+            self.truth_out.write("t_monotonic,sim_t,x,psi,z,armed\n")
 
     # ------------------------------------------------------------------ device feeds
     def _p1_bar(self) -> float:
@@ -698,7 +706,12 @@ class VirtualVehicle:
             tr = sim.wall_truth()
             if tr is not None:
                 self.truth = tr
-                self.truth_log.append((time.monotonic(), tr.x, tr.psi, float(sim.eta[2])))
+                row = (time.monotonic(), tr.x, tr.psi, float(sim.eta[2]))
+                self.truth_log.append(row)
+                if self.truth_out is not None:
+                    self.truth_out.write(f"{row[0]:.4f},{self.sim_t:.3f},{row[1]:.5f},{row[2]:.6f},"
+                                         f"{row[3]:.5f},{int(self.mav.armed)}\n")
+                    self.truth_out.flush()
 
     def step(self) -> None:
         """One pacing tick: thrust from the autopilot, advance, serve the devices."""
@@ -746,6 +759,9 @@ class VirtualVehicle:
         self.keller.close()
         for d in (self.dvl_dev, self.gyro_dev, self.depth_dev):
             d.close()
+        if self.truth_out is not None:
+            self.truth_out.close()
+            self.truth_out = None
 
     # ------------------------------------------------------------------ link file
     def linkfile(self):
@@ -792,6 +808,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--keller-echo", action="store_true", help="echo Keller requests like a K-114 converter")
     ap.add_argument("--signing-key", default=None, help="32-byte MAVLink 2 signing key file (both ends)")
     ap.add_argument("--duration", type=float, default=None, help="stop after this many wall seconds")
+    ap.add_argument("--truth-out", default=None, help="CSV of the true wall distance, yaw, depth at 10 Hz (scoring)")
     a = ap.parse_args(argv)
     key = None
     key_file = ""
@@ -805,7 +822,7 @@ def main(argv: list[str] | None = None) -> int:
         key_file = str(Path(a.signing_key).resolve())
     try:
         veh = VirtualVehicle(a.scenario, a.run_dir, speed=a.speed, seed=a.seed, keller_echo=a.keller_echo,
-                             signing_key=key, signing_key_file=key_file)
+                             signing_key=key, signing_key_file=key_file, truth_out=a.truth_out)
     except (ValueError, OSError) as e:
         print(f"sonarservo vehicle: {e}", file=sys.stderr)
         return 2

@@ -431,3 +431,19 @@ def test_glf_source_replays_at_recorded_spacing(tmp_path):
         assert src.health.detail == "end of log"
     finally:
         src.close()
+
+
+def test_health_tracker_rate_age_and_stale_from_arrival_times():
+    from core.drivers import HealthTracker
+    h = HealthTracker("thrusters", stale_s=3.0, window_s=3.0)
+    assert h.snapshot(0.0).age_s == float("inf") and h.snapshot(0.0).stale
+    for k in range(10):  # a 1 Hz heartbeat
+        h.mark(100.0 + k)
+    s = h.snapshot(109.5)
+    assert s.rate_hz == pytest.approx(1.0) and s.age_s == pytest.approx(0.5) and not s.stale
+    s = h.snapshot(112.5)  # silent for 3.5 s
+    assert s.stale and s.rate_hz == 0.0
+    h.add_errors(2, "bad frame")
+    assert h.snapshot(112.5).decode_errors == 2 and h.snapshot(112.5).detail == "bad frame"
+    with pytest.raises(ValueError, match="dvl: stale_s must be > 0"):
+        HealthTracker("dvl", stale_s=0)

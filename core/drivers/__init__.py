@@ -80,19 +80,17 @@ class HealthTracker:
             self._arrivals.popleft()
 
     def rate(self, now: float) -> float:
-        """Samples per second over the last window (or since the first sample), Hz."""
+        """Arrival rate over the last ``window_s``, Hz: intervals / their span, so a 1 Hz
+        device reads 1.0, not 2 or 3 arrivals per 3 s. 0 with fewer than two arrivals in the
+        window (a silent device decays to 0 within ``window_s``; ``age`` and ``stale`` say so
+        at once)."""
         with self._lock:
             self._trim(now)
-            if self._first is None:
+            n = len(self._arrivals)
+            if n < 2:
                 return 0.0
-            span = min(self.window_s, now - self._first)
-            if span <= 0:
-                return 0.0
-            # count intervals, not samples, when the window has not filled yet
-            n = len(self._arrivals) - (1 if span < self.window_s else 0)
-            if span < self.window_s and len(self._arrivals) >= 2:
-                span = self._arrivals[-1] - self._arrivals[0]
-            return max(n, 0) / span if span > 0 else 0.0
+            span = self._arrivals[-1] - self._arrivals[0]
+            return (n - 1) / span if span > 0 else 0.0
 
     def age(self, now: float) -> float:
         """Time since the last good sample, s (inf if none yet)."""
