@@ -1,0 +1,368 @@
+"""Navigation-sensor models of the simulated vehicle: DVL, fibre-optic gyro, AHRS, depth.
+
+All rates and noise figures live in :class:`SensorConfig`. Defaults (SI; degrees only in
+this table's comments):
+
+=============  ========  =====================================================================
+sensor         rate      model (defaults)
+=============  ========  =====================================================================
+DVL            5 Hz      Teledyne RDI Explorer-like bottom track: body velocity of the *DVL
+                         mounting point* (default at CO) over the ground, white noise
+                         sigma 3 mm/s per axis; altitude = floor depth - DVL depth, sigma 1 cm.
+                         Bottom lock lost (``valid=False``, u, v, w and altitude NaN) when
+                         the altitude is outside 0.5-80 m (approximate Explorer figures, check
+                         the unit) or with probability ``dvl_dropout`` per ping (default 0).
+gyro           100 Hz    KVH DSP-3000-like yaw rate (body z, clockwise positive): white noise
+                         1.94e-4 rad/s per sample (angle random walk 0.0667 deg/sqrt(h) at
+                         100 Hz), constant turn-on bias (mean ``gyro_bias`` 0, spread 1 deg/h
+                         = 4.85e-6 rad/s) plus a slow random walk 1e-7 rad/s/sqrt(s) (~1 deg/h
+                         after an hour); optional Earth rate about body z (latitude 0: none;
+                         -Omega sin(lat) when level, -6.0e-5 rad/s at 55.9 N).
+attitude       20 Hz     AHRS roll/pitch/yaw: white noise 0.1 deg roll and pitch, 0.5 deg yaw.
+depth          10 Hz     Keller Series 33X-like: depth of the sensor (default at CO), white
+                         noise 2 mm.
+=============  ========  =====================================================================
+
+Timing: the suite is called every physics tick with the true state. Each sensor fires at
+the integer-millisecond multiples of its period (``1000 / rate`` must be a whole number of
+ms), so there is no drift. When the physics step is longer than a sensor's period (a 100 Hz
+gyro on a 20 ms step), the samples in between are sub-stepped: the state is interpolated
+linearly between the previous and the current call. Every sample is stamped with its
+measurement time. A rate of 0 switches a sensor off.
+
+Randomness: four child generators are spawned from the one given, in the fixed order DVL,
+gyro, attitude, depth, and every sample draws the same fixed-size arrays (DVL: 4 normals and
+1 uniform; gyro: 2 normals, plus 1 at start for the turn-on bias; attitude: 3; depth: 1,
+drawn in blocks of 256 samples), whether or not it is valid, so the streams stay aligned.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+from typing import Any
+
+import numpy as np
+
+from core.messages import AttitudeSample, DepthSample, DvlSample, GyroSample, Sample
+from sim.world import World, wrap_angle
+
+__all__ = ["EARTH_RATE", "SensorConfig", "SensorSuite"]
+
+EARTH_RATE = 7.2921159e-5  # rad/s, sidereal
+
+
+@dataclass(frozen=True, slots=True)
+class SensorConfig:
+    """Rates and noise of every navigation sensor (see the module table for the sources).
+
+    Attributes
+    ----------
+    dvl_rate_hz : float
+        DVL ping rate, Hz (5; 0 = off).
+    dvl_sigma : float
+        White noise on each velocity component, m/s (0.003).
+    dvl_altitude_sigma : float
+        White noise on the altitude, m (0.01).
+    dvl_min_altitude, dvl_max_altitude : float
+        Bottom-track altitude window, m (0.5, 80); outside it bottom lock is lost.
+    dvl_dropout : float
+        Probability per ping of losing bottom lock anyway, [0, 1] (0).
+    dvl_mount : tuple[float, float, float]
+        DVL position in the body frame from CO, m ((0, 0, 0)). The DVL measures the
+        velocity of this point: v + omega x r_mount.
+    gyro_rate_hz : float
+        Gyro output rate, Hz (100; 0 = off).
+    gyro_sigma : float
+        White noise per sample, rad/s (1.94e-4).
+    gyro_bias : float
+        Mean turn-on bias, rad/s (0).
+    gyro_bias_sd : float
+        Spread of the turn-on bias between runs, rad/s (4.85e-6 = 1 deg/h).
+    gyro_bias_walk : float
+        Bias random walk, rad/s per sqrt(s) (1e-7).
+    latitude_deg : float
+        Site latitude for the Earth-rate term, degrees (0: none).
+    attitude_rate_hz : float
+        AHRS output rate, Hz (20; 0 = off).
+    attitude_sigma_rp : float
+        Roll and pitch white noise, rad (1.745e-3 = 0.1 deg).
+    attitude_sigma_yaw : float
+        Yaw white noise, rad (8.73e-3 = 0.5 deg).
+    depth_rate_hz : float
+        Depth output rate, Hz (10; 0 = off).
+    depth_sigma : float
+        Depth white noise, m (0.002).
+    depth_mount : tuple[float, float, float]
+        Pressure port position in the body frame from CO, m ((0, 0, 0)).
+    """
+
+    dvl_rate_hz: float = 5.0
+    dvl_sigma: float = 0.003
+    dvl_altitude_sigma: float = 0.01
+    dvl_min_altitude: float = 0.5
+    dvl_max_altitude: float = 80.0
+    dvl_dropout: float = 0.0
+    dvl_mount: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    gyro_rate_hz: float = 100.0
+    gyro_sigma: float = 1.94e-4
+    gyro_bias: float = 0.0
+    gyro_bias_sd: float = 4.85e-6
+    gyro_bias_walk: float = 1e-7
+    latitude_deg: float = 0.0
+    attitude_rate_hz: float = 20.0
+    attitude_sigma_rp: float = 1.745e-3
+    attitude_sigma_yaw: float = 8.73e-3
+    depth_rate_hz: float = 10.0
+    depth_sigma: float = 0.002
+    depth_mount: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    def __post_init__(self) -> None:
+        def bad(name: str, why: str) -> ValueError:
+            return ValueError(f"SensorConfig.{name}: {getattr(self, name)!r} {why}")
+
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if f.name.endswith("_mount"):
+                try:
+                    vec = tuple(float(x) for x in v)
+                except (TypeError, ValueError):
+                    raise bad(f.name, "must be three numbers (x, y, z) in m") from None
+                if len(vec) != 3 or not all(math.isfinite(x) for x in vec) or isinstance(v, (str, bytes)):
+                    raise bad(f.name, "must be three finite numbers (x, y, z) in m")
+                object.__setattr__(self, f.name, vec)
+                continue
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
+                raise bad(f.name, "is not a number")
+            if not math.isfinite(v):
+                raise bad(f.name, "is not finite")
+            object.__setattr__(self, f.name, float(v))
+            if f.name.endswith("_rate_hz"):
+                if v < 0.0 or v > 1000.0:
+                    raise bad(f.name, "must be in [0, 1000] Hz (0 = off)")
+                if v > 0.0:
+                    period = 1000.0 / v
+                    if abs(period - round(period)) > 1e-9:
+                        raise bad(f.name, f"gives a period of {period:.4g} ms; it must be a "
+                                          "whole number of ms (e.g. 5, 10, 20, 50, 100 Hz)")
+            elif f.name in ("gyro_bias", "latitude_deg"):
+                pass
+            elif f.name == "dvl_dropout":
+                if not 0.0 <= v <= 1.0:
+                    raise bad(f.name, "must be a probability in [0, 1]")
+            elif v < 0.0:
+                raise bad(f.name, "must be >= 0")
+        if not -90.0 <= self.latitude_deg <= 90.0:
+            raise bad("latitude_deg", "must be in [-90, 90] degrees")
+        if self.dvl_max_altitude <= self.dvl_min_altitude:
+            raise bad("dvl_max_altitude", f"must exceed dvl_min_altitude ({self.dvl_min_altitude} m)")
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> "SensorConfig":
+        """Build from a plain mapping (scenario TOML table); unknown keys are an error."""
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(d) - known)
+        if unknown:
+            raise ValueError(f"SensorConfig: unknown key(s) {', '.join(unknown)}")
+        return cls(**d)
+
+
+class _Noise:
+    """Per-sample noise of one sensor, drawn in fixed blocks of ``_BLOCK`` samples.
+
+    Each block is ``standard_normal((_BLOCK, n_normal))`` then ``random((_BLOCK, n_uniform))``
+    from the sensor's own generator, so every sample consumes a fixed share of its stream.
+    """
+
+    _BLOCK = 256
+    __slots__ = ("rng", "n_normal", "n_uniform", "_rows", "_i")
+
+    def __init__(self, rng: np.random.Generator, n_normal: int, n_uniform: int = 0) -> None:
+        self.rng, self.n_normal, self.n_uniform = rng, n_normal, n_uniform
+        self._rows: list[list[float]] = []
+        self._i = 0
+
+    def next(self) -> list[float]:
+        """Noise for one sample: n_normal standard normals then n_uniform U(0, 1)."""
+        if self._i >= len(self._rows):
+            block = self.rng.standard_normal((self._BLOCK, self.n_normal))
+            if self.n_uniform:
+                block = np.hstack([block, self.rng.random((self._BLOCK, self.n_uniform))])
+            self._rows = block.tolist()
+            self._i = 0
+        row = self._rows[self._i]
+        self._i += 1
+        return row
+
+
+class _Schedule:
+    """Integer-millisecond firing times k * period_ms of one sensor."""
+
+    __slots__ = ("period_ms", "next_ms")
+
+    def __init__(self, rate_hz: float) -> None:
+        self.period_ms = int(round(1000.0 / rate_hz)) if rate_hz > 0 else 0
+        self.next_ms: int | None = None
+
+    def due(self, now_ms: int) -> list[int]:
+        """Firing times after the previous call up to now_ms (first call: now_ms if on the grid)."""
+        if self.period_ms == 0:
+            return []
+        p = self.period_ms
+        if self.next_ms is None:
+            self.next_ms = -(-now_ms // p) * p
+        out = []
+        while self.next_ms <= now_ms:
+            out.append(self.next_ms)
+            self.next_ms += p
+        return out
+
+
+class SensorSuite:
+    """The navigation sensors of the simulated vehicle.
+
+    Parameters
+    ----------
+    config : SensorConfig or None
+        Rates and noise (defaults if None).
+    rng : numpy.random.Generator
+        Parent generator; child streams DVL, gyro, attitude, depth are spawned in that order.
+    """
+
+    def __init__(self, config: SensorConfig | None, rng: np.random.Generator) -> None:
+        if not isinstance(rng, np.random.Generator):
+            raise ValueError(f"SensorSuite.rng: expected numpy.random.Generator, got {type(rng).__name__}")
+        self.config = cfg = config if config is not None else SensorConfig()
+        if not isinstance(cfg, SensorConfig):
+            raise ValueError(f"SensorSuite.config: expected SensorConfig, got {type(cfg).__name__}")
+        rng_dvl, rng_gyro, rng_att, rng_depth = rng.spawn(4)
+        self.gyro_bias = cfg.gyro_bias + cfg.gyro_bias_sd * float(rng_gyro.standard_normal())
+        self._noise = {"dvl": _Noise(rng_dvl, 4, 1), "gyro": _Noise(rng_gyro, 2),
+                       "attitude": _Noise(rng_att, 3), "depth": _Noise(rng_depth, 1)}
+        self._sched = {
+            "dvl": _Schedule(cfg.dvl_rate_hz),
+            "gyro": _Schedule(cfg.gyro_rate_hz),
+            "attitude": _Schedule(cfg.attitude_rate_hz),
+            "depth": _Schedule(cfg.depth_rate_hz),
+        }
+        self._make = {"dvl": self._dvl, "gyro": self._gyro, "attitude": self._attitude,
+                      "depth": self._depth}
+        self._earth_z = EARTH_RATE * math.sin(math.radians(cfg.latitude_deg))
+        self._earth_n = EARTH_RATE * math.cos(math.radians(cfg.latitude_deg)) if cfg.latitude_deg else 0.0
+        self._gyro_walk = cfg.gyro_bias_walk * math.sqrt(self._sched["gyro"].period_ms / 1000.0)
+        self._dvl_mount = cfg.dvl_mount
+        self._depth_mount = cfg.depth_mount
+        self._prev: tuple[int, list[float], list[float]] | None = None
+
+    # ------------------------------------------------------------------ public
+    def sample(self, t: float, eta: np.ndarray, nu: np.ndarray, world: World) -> list[Sample]:
+        """Samples of every sensor due in (previous call, t], oldest first.
+
+        Parameters
+        ----------
+        t : float
+            Current simulation time, s (the caller keeps it on an integer-ms grid).
+        eta : ndarray, shape (6,)
+            True NED pose of CO: x, y, z (m), phi, theta, psi (rad).
+        nu : ndarray, shape (6,)
+            True body velocity over the ground: u, v, w (m/s), p, q, r (rad/s).
+        world : sim.world.World
+            For the floor depth (DVL altitude).
+
+        Returns
+        -------
+        list of DvlSample, GyroSample, AttitudeSample, DepthSample
+            Stamped with their measurement times (multiples of each sensor's period),
+            sorted by time (DVL, gyro, attitude, depth at equal times).
+        """
+        if not isinstance(t, (int, float, np.integer, np.floating)) or not math.isfinite(t):
+            raise ValueError(f"SensorSuite.sample: t={t!r} is not a finite number")
+        e_now = self._vector("eta", eta)
+        n_now = self._vector("nu", nu)
+        now_ms = int(round(t * 1000.0))
+        prev = self._prev
+        if prev is not None and now_ms < prev[0]:
+            raise ValueError(f"SensorSuite.sample: t={t} s is before the previous call ({prev[0] / 1000} s)")
+        out: list[tuple[int, int, Sample]] = []
+        for order, (name, sched) in enumerate(self._sched.items()):
+            for k_ms in sched.due(now_ms):
+                e, n = self._state_at(k_ms, now_ms, e_now, n_now)
+                out.append((k_ms, order, self._make[name](k_ms / 1000.0, e, n, world)))
+        self._prev = (now_ms, e_now, n_now)
+        if len(out) > 1:
+            out.sort(key=lambda x: (x[0], x[1]))
+        return [s for _, _, s in out]
+
+    # ------------------------------------------------------------------ internals
+    @staticmethod
+    def _vector(name: str, a: np.ndarray) -> list[float]:
+        arr = np.asarray(a, dtype=float)
+        if arr.shape != (6,):
+            raise ValueError(f"SensorSuite.sample: {name} must have shape (6,), got {arr.shape}")
+        v = arr.tolist()
+        if not math.isfinite(math.fsum(v)) or any(x != x for x in v):
+            raise ValueError(f"SensorSuite.sample: {name} has non-finite values {v}")
+        return v
+
+    def _state_at(self, k_ms: int, now_ms: int, eta: list[float], nu: list[float]
+                  ) -> tuple[list[float], list[float]]:
+        """Linear interpolation of (eta, nu) between the previous call and now (angles wrapped)."""
+        prev = self._prev
+        if prev is None or k_ms >= now_ms or now_ms == prev[0]:
+            return eta, nu
+        p_ms, p_eta, p_nu = prev
+        a = (k_ms - p_ms) / (now_ms - p_ms)
+        e = [p + a * (c - p) for p, c in zip(p_eta[:3], eta[:3])]
+        e += [wrap_angle(p + a * wrap_angle(c - p)) for p, c in zip(p_eta[3:], eta[3:])]
+        return e, [p + a * (c - p) for p, c in zip(p_nu, nu)]
+
+    def _dvl(self, t: float, eta: list[float], nu: list[float], world: World) -> DvlSample:
+        """Bottom-track velocity of the mounting point: v_m = v + omega x r_m (body frame)."""
+        cfg = self.config
+        noise = self._noise["dvl"].next()
+        u_drop = noise[4]
+        phi, theta = eta[3], eta[4]
+        r_m = self._dvl_mount
+        z_m = eta[2] + (-math.sin(theta) * r_m[0] + math.cos(theta) * math.sin(phi) * r_m[1]
+                        + math.cos(theta) * math.cos(phi) * r_m[2])
+        altitude = float(world.floor_depth) - z_m
+        lock = cfg.dvl_min_altitude <= altitude <= cfg.dvl_max_altitude and u_drop >= cfg.dvl_dropout
+        if not lock:
+            nan = float("nan")
+            return DvlSample(t, nan, nan, nan, valid=False, altitude=nan)
+        p, q, r = nu[3], nu[4], nu[5]
+        mx, my, mz = r_m
+        sd = cfg.dvl_sigma
+        u = nu[0] + (q * mz - r * my) + sd * noise[0]   # omega x r_m
+        v = nu[1] + (r * mx - p * mz) + sd * noise[1]
+        w = nu[2] + (p * my - q * mx) + sd * noise[2]
+        return DvlSample(t, u, v, w, valid=True,
+                         altitude=altitude + cfg.dvl_altitude_sigma * noise[3])
+
+    def _gyro(self, t: float, eta: list[float], nu: list[float], world: World) -> GyroSample:
+        """Yaw rate r + bias (random walk) + Earth rate about body z + white noise."""
+        cfg = self.config
+        w = self._noise["gyro"].next()
+        self.gyro_bias += self._gyro_walk * w[1]
+        # Earth rate in NED is Omega (cos lat, 0, -sin lat); the gyro sees its body-z part
+        phi, theta, psi = eta[3], eta[4], eta[5]
+        r02 = math.sin(psi) * math.sin(phi) + math.cos(psi) * math.cos(phi) * math.sin(theta)
+        earth = self._earth_n * r02 - self._earth_z * math.cos(theta) * math.cos(phi)
+        r = nu[5] + self.gyro_bias + earth + cfg.gyro_sigma * w[0]
+        return GyroSample(t, r, valid=True)
+
+    def _attitude(self, t: float, eta: list[float], nu: list[float], world: World) -> AttitudeSample:
+        cfg = self.config
+        w = self._noise["attitude"].next()
+        return AttitudeSample(t, eta[3] + cfg.attitude_sigma_rp * w[0],
+                              eta[4] + cfg.attitude_sigma_rp * w[1],
+                              wrap_angle(eta[5] + cfg.attitude_sigma_yaw * w[2]))
+
+    def _depth(self, t: float, eta: list[float], nu: list[float], world: World) -> DepthSample:
+        """Depth of the pressure port: z + (R r_port)_z + noise."""
+        cfg = self.config
+        w = self._noise["depth"].next()[0]
+        phi, theta = eta[3], eta[4]
+        r_p = self._depth_mount
+        z = eta[2] + (-math.sin(theta) * r_p[0] + math.cos(theta) * math.sin(phi) * r_p[1]
+                      + math.cos(theta) * math.cos(phi) * r_p[2])
+        return DepthSample(t, z + cfg.depth_sigma * w)
