@@ -99,3 +99,11 @@ def test_bad_records_name_offset_and_problem(tmp_path):
         zf.writestr("y.dat", bytes(rec) + b"junk")
     with pytest.raises(DecodeError, match=rf"y.glf:y.dat: GLF record at offset {len(rec)}: .*need the 21-byte header"):
         read_glf(tmp_path / "y.glf")
+
+
+def test_decode_glf_refuses_status_record_and_decodes_image():
+    from core.protocols.glf import decode_glf, encode_glf
+    with pytest.raises(DecodeError, match="type 3 is not an image record"):
+        decode_glf(encode_status_record(0.0))
+    img = make_glf_image(np.arange(6, dtype=np.uint8).reshape(2, 3), np.array([-0.1, 0.0, 0.1]), 0.1)
+    np.testing.assert_array_equal(decode_glf(encode_glf(img)).image, img.image)

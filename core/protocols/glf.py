@@ -429,3 +429,20 @@ def to_sonar_frame(img: GlfImage, t: float) -> SonarFrame:
         image, bearings = image[:, ::-1], bearings[::-1]
     return SonarFrame(t=t, image=np.ascontiguousarray(image), bearings=np.ascontiguousarray(bearings),
                       range_start=float(img.range_start_m), bin_m=float(img.bin_m), source="glf")
+
+
+def decode_glf(buf: bytes) -> GlfImage:
+    """Decode one image record starting at ``buf[0]`` (package-wide ``decode_<fmt>`` naming).
+
+    Raises
+    ------
+    DecodeError
+        As :func:`decode_glf_record`, or the record is not an image (type 3 status).
+    """
+    img, _ = decode_glf_record(buf)
+    if img is None:
+        raise DecodeError(f"GLF record at offset 0: type {buf[14]} is not an image record (type 0)", 14)
+    return img
+
+
+encode_glf = encode_glf_record

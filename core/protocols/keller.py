@@ -453,3 +453,7 @@ def to_depth_sample(reply: KellerReply, t: float, p_atm_bar: float = 1.01325, rh
     if reply.channel_error(CH_P1):
         raise DecodeError(f"Keller STAT 0x{reply.stat:02X}: P1 error bit set, sample rejected")
     return DepthSample(t, depth_from_pressure(float(reply.value), p_atm_bar, rho, g))
+
+
+#: Package-wide naming (``decode_<fmt>``): the master-side reply decoder.
+decode_keller = decode_response

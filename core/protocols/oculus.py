@@ -565,3 +565,8 @@ def to_sonar_frame(ping: OculusPing, t: float) -> SonarFrame:
         img = (img.astype(np.uint32) >> shift).astype(np.uint8)
     return SonarFrame(t=t, image=img, bearings=ping.bearings, range_start=0.0,
                       bin_m=float(ping.range_resolution), source="oculus")
+
+
+#: Package-wide naming (``decode_<fmt>``/``encode_<fmt>``).
+decode_oculus = decode_simple_ping
+encode_oculus = encode_simple_ping
