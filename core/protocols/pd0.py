@@ -40,7 +40,7 @@ BAD_VELOCITY = -32768
 FRAMES = ("beam", "instrument", "ship", "earth")
 _FREQ_KHZ = {0: 75, 1: 150, 2: 300, 3: 600, 4: 1200, 5: 2400}
 _BEAM_ANGLE_DEG = {0: 15.0, 1: 20.0, 2: 30.0}
-#: Largest plausible ensemble; also the most a stream buffers while waiting for one frame.
+#: Largest ensemble the u16 length field allows.
 MAX_ENSEMBLE_BYTES = 65535
 
 
@@ -475,14 +475,13 @@ class Pd0Stream:
         Text of the most recent rejection ("" if none).
     """
 
-    def __init__(self, max_bytes: int = MAX_ENSEMBLE_BYTES + 2):
+    def __init__(self):
         self._buf = bytearray()
         self.errors = 0
         self.skipped_bytes = 0
         self.ensembles = 0
         self.last_error = ""
         self._la_len = 0
-        self._max = max_bytes
 
     def _look_ahead_due(self) -> bool:
         """Throttle the false-sync look-ahead to when the buffer grew by 25 % (and at least
