@@ -356,6 +356,8 @@ class SonarRenderer:
         self._mean = np.empty((nr, nb), np.float32)
         self._inten = np.empty((nr, nb), np.float32)
         self._zeros = np.zeros((nr, nb), np.float32)
+        self._sig = np.zeros(nr * nb, np.float32)       # sparse signal, reset after use
+        self._static_flat = self._static.reshape(-1)
         self._pool = None
         if cfg.speckle_pool and cfg.speckle_looks > 0:
             self._pool = self._speckle(self._rng_speckle, 4 * nr * nb + 1)
@@ -534,14 +536,21 @@ class SonarRenderer:
         keep = (idx >= 0) & (idx < nr * nb)
         return idx[keep], val[keep].astype(np.float32)
 
-    def _add_fish(self, img: np.ndarray, t_hit: np.ndarray) -> None:
-        """Add fish blobs nearer than each beam's first hit (fixed-size draws)."""
+    def _fish(self, t_hit: np.ndarray) -> list[tuple[slice, slice, np.ndarray]]:
+        """Fish blobs nearer than their beam's first hit (fixed-size draws).
+
+        Returns
+        -------
+        list of (rows, cols, patch)
+            Mean intensity ``patch`` (float32) to add at ``image[rows, cols]``.
+        """
         cfg = self.config
+        out: list[tuple[slice, slice, np.ndarray]] = []
         if cfg.max_fish == 0:
-            return
+            return out
         u = self._rng_clutter.random((cfg.max_fish, 6))
         if cfg.fish_probability == 0.0:
-            return
+            return out
         nr, nb = self.n_bins, self.n_beams
         first = np.min(t_hit.reshape(nb, cfg.n_elevation_rays), axis=1)
         first = np.minimum(first, cfg.range_start + nr * cfg.bin_m)
@@ -565,7 +574,8 @@ class SonarRenderer:
                 continue
             gk = np.exp(-0.5 * ((np.arange(k0, k1) + 0.5 - kc) / sr) ** 2)
             gb = np.exp(-0.5 * ((np.arange(b0, b1) - beam) / sb) ** 2)
-            img[k0:k1, b0:b1] += (level * np.outer(gk, gb)).astype(np.float32)
+            out.append((slice(k0, k1), slice(b0, b1), (level * np.outer(gk, gb)).astype(np.float32)))
+        return out
 
     # ----------------------------------------------------------------- render
     def mean_image(self, eta_sonar: np.ndarray, world: World) -> np.ndarray:
@@ -616,22 +626,34 @@ class SonarRenderer:
         R = sonar_rotation(eta[3], eta[4], eta[5])
         t_hit, strength, span = self._hits(p, R @ self._dirs, R @ self._ddirs, world)
         idx, val = self._deposits(t_hit, strength, span)
-        mean = self._mean
-        np.copyto(mean, self._static)
-        flat = mean.reshape(-1)
-        np.add.at(flat, idx, val)
-        self._add_fish(mean, t_hit)
+        fish = self._fish(t_hit)
         inten = self._inten
-        if cfg.speckle_looks == 0:
-            np.copyto(inten, mean)
-        elif self._pool is not None:
+        if self._pool is not None:
+            # pool speckle on the static part, fresh speckle on the (sparse) hit bins
             off = int(self._rng_speckle.integers(0, self._pool.size - nr * nb + 1))
             fresh = self._speckle(self._rng_speckle, 2 * self.n_rays)
-            np.multiply(mean, self._pool[off: off + nr * nb].reshape(nr, nb), out=inten)
-            sel = idx[: 2 * self.n_rays]
-            inten.reshape(-1)[sel] = flat[sel] * fresh[: sel.size]
+            speck = self._pool[off: off + nr * nb]
+            np.multiply(self._static, speck.reshape(nr, nb), out=inten)
+            sig = self._sig
+            np.add.at(sig, idx, val)
+            flat = inten.reshape(-1)
+            sel, rest = idx[: fresh.size], idx[fresh.size:]
+            flat[sel] = (self._static_flat[sel] + sig[sel]) * fresh[: sel.size]
+            if rest.size:       # hits beyond the fresh budget (wide floor returns): pool speckle
+                flat[rest] = (self._static_flat[rest] + sig[rest]) * speck[rest]
+            sig[idx] = 0.0
+            for rows, cols, patch in fish:
+                inten[rows, cols] += patch * speck.reshape(nr, nb)[rows, cols]
         else:
-            np.multiply(mean, self._speckle(self._rng_speckle, (nr, nb)), out=inten)
+            mean = self._mean
+            np.copyto(mean, self._static)
+            np.add.at(mean.reshape(-1), idx, val)
+            for rows, cols, patch in fish:
+                mean[rows, cols] += patch
+            if cfg.speckle_looks == 0:
+                np.copyto(inten, mean)
+            else:
+                np.multiply(mean, self._speckle(self._rng_speckle, (nr, nb)), out=inten)
         if cfg.beam_overlap and nb >= 3:
             inten = cv2.sepFilter2D(inten, -1, _BEAM_KERNEL, _ONE, borderType=cv2.BORDER_REFLECT)
         if cfg.blur:

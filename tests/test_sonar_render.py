@@ -204,24 +204,24 @@ def test_near_field_ringdown_and_body_bins_are_bright():
     assert g.image[np.abs(rr - 0.45) < 0.01][:, np.abs(deg) >= 48].mean() - beside < 15
 
 
+def _blob_level(f: SonarFrame, wall_d: float) -> float:
+    """Brightest 5-bin x 3-beam mean level nearer than the wall (beyond the near field)."""
+    sm = smoothed(f, min_range=0.7)
+    sm = (sm[:, :-2] + sm[:, 1:-1] + sm[:, 2:]) / 3.0
+    before = f.bin_ranges()[:, None] < wall_d / np.cos(f.bearings)[None, 1:-1] - 0.1
+    return float(np.where(before, sm, 0.0).max())
+
+
 def test_fish_clutter_appears_nearer_than_the_wall_at_the_configured_probability():
     world = World(walls=(Wall((4.0, 0.0), 0.0),))
-    rr = SonarRenderer(SonarConfig(fish_probability=0.5, max_fish=2), np.random.default_rng(10))
-    n_frames, with_fish = 60, 0
-    for i in range(n_frames):
-        f = rr.render(0.5 * i, pose(), world)
-        sm = smoothed(f, min_range=0.7)
-        ranges = f.bin_ranges()
-        before_wall = (ranges[:, None] < 4.0 / np.cos(f.bearings)[None, :] - 0.1)
-        if np.where(before_wall, sm, 0).max() > 150:
-            with_fish += 1
-    # P(at least one fish of two slots) = 0.75; some may sit in the near field and be missed
-    assert 0.45 * n_frames <= with_fish <= 0.9 * n_frames, with_fish
     none = SonarRenderer(SonarConfig(fish_probability=0.0), np.random.default_rng(10))
-    f = none.render(0.0, pose(), world)
-    sm = smoothed(f, min_range=0.7)
-    before_wall = (f.bin_ranges()[:, None] < 4.0 / np.cos(f.bearings)[None, :] - 0.1)
-    assert np.where(before_wall, sm, 0).max() < 130
+    quiet_levels = [_blob_level(none.render(0.5 * i, pose(), world), 4.0) for i in range(10)]
+    assert max(quiet_levels) < 130, quiet_levels            # speckle alone: ~95-110
+    rr = SonarRenderer(SonarConfig(fish_probability=0.3, max_fish=2), np.random.default_rng(10))
+    n_frames = 60
+    with_fish = sum(_blob_level(rr.render(0.5 * i, pose(), world), 4.0) > 150 for i in range(n_frames))
+    # P(at least one fish in two slots) = 1 - 0.7^2 = 0.51
+    assert 0.3 * n_frames <= with_fish <= 0.72 * n_frames, with_fish
 
 
 # ------------------------------------------------------------------ frame, truth
