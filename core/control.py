@@ -414,7 +414,7 @@ def _mul_t(J: tuple, a: float, b: float, c: float) -> tuple[float, float, float]
 
 
 def kinematic_control(e_x: float, e_z: float, e_psi: float, phi: float, theta: float, psi: float,
-                      ydot_d: float, gains: Gains) -> tuple[np.ndarray, float]:
+                      ydot_d: float, gains: Gains) -> tuple[tuple[float, float, float], float]:
     """Desired velocities of the sonar point, paper eq. 7.
 
     ``[u_d, v_d, w_d]^T = J1^-1(eta2) [-k_x e_x, ydot_d, -k_z e_z]^T``,
@@ -434,7 +434,7 @@ def kinematic_control(e_x: float, e_z: float, e_psi: float, phi: float, theta: f
 
     Returns
     -------
-    v1_d : ndarray, shape (3,)
+    v1_d : tuple of 3 floats
         u_d, v_d, w_d of the sonar point in {B}, m/s.
     r_d : float
         Desired yaw rate, rad/s.
@@ -442,12 +442,12 @@ def kinematic_control(e_x: float, e_z: float, e_psi: float, phi: float, theta: f
     J = _rot(phi, theta, psi)  # J1 is a rotation: J1^-1 = J1^T
     v1_d = _mul_t(J, -gains.kx * e_x, ydot_d, -gains.kz * e_z)
     r_d = -2.0 * gains.kpsi * (math.cos(theta) / math.cos(phi)) * e_psi
-    return np.array(v1_d), r_d
+    return v1_d, r_d
 
 
 def kinematic_control_rates(e_x: float, e_z: float, phi: float, theta: float, psi: float,
                             ydot_d: float, v1_sonar, r: float,
-                            gains: Gains) -> tuple[np.ndarray, float]:
+                            gains: Gains) -> tuple[tuple[float, float, float], float]:
     """Time derivative of eq. 7 along the estimated motion (analytic, no differencing).
 
     ``d/dt v1_d = -S(omega) v1_d + J1^T [-k_x X_I_dot, 0, -k_z z_dot]`` with
@@ -470,7 +470,7 @@ def kinematic_control_rates(e_x: float, e_z: float, phi: float, theta: float, ps
 
     Returns
     -------
-    v1_d_dot : ndarray, shape (3,)
+    v1_d_dot : tuple of 3 floats
         m/s^2.
     r_d_dot : float
         rad/s^2.
@@ -482,7 +482,7 @@ def kinematic_control_rates(e_x: float, e_z: float, phi: float, theta: float, ps
     zdot = J[2][0] * us + J[2][1] * vs + J[2][2] * ws
     a, b, c = _mul_t(J, -gains.kx * Xdot, 0.0, -gains.kz * zdot)
     # -omega x v1_d with omega = (0, 0, r): -(-r vd, r ud, 0) = (r vd, -r ud, 0)
-    return np.array([a + r * vd, b - r * ud, c]), -2.0 * gains.kpsi * r
+    return (a + r * vd, b - r * ud, c), -2.0 * gains.kpsi * r
 
 
 def dynamic_control(nu_d, nu_d_dot, nu, phi: float, theta: float, psi: float,
@@ -500,9 +500,9 @@ def dynamic_control(nu_d, nu_d_dot, nu, phi: float, theta: float, psi: float,
 
     Parameters
     ----------
-    nu_d, nu_d_dot : array-like, shape (4,)
+    nu_d, nu_d_dot : sequence of 4 floats
         Desired u, v, w, r at CO and their derivatives (m/s, rad/s; m/s^2, rad/s^2).
-    nu : array-like, shape (6,)
+    nu : sequence of 6 floats
         Estimated velocity at CO [u, v, w, p, q, r] (p, q = 0 when not measured).
     phi, theta, psi : float
         rad (psi wall-relative).
@@ -517,14 +517,16 @@ def dynamic_control(nu_d, nu_d_dot, nu, phi: float, theta: float, psi: float,
     tau : ndarray, shape (4,)
         X, Y, Z (N), N (N m), unsaturated.
     """
-    ud, vd, wd, rd = (float(a) for a in nu_d)
+    ud, vd, wd, rd = nu_d
     M4 = model._M4
-    dd = [float(a) for a in nu_d_dot]
-    n6 = [float(a) for a in nu]
-    Ms = model._Ms
+    dd = nu_d_dot
+    n6 = nu
+    Ms0, Ms1 = model._Ms[0], model._Ms[1]
     # a = M11 v1 + M12 v2 (top three rows of the symmetrised M times nu)
-    a0 = sum(Ms[0][j] * n6[j] for j in range(6))
-    a1 = sum(Ms[1][j] * n6[j] for j in range(6))
+    a0 = (Ms0[0] * n6[0] + Ms0[1] * n6[1] + Ms0[2] * n6[2] + Ms0[3] * n6[3] + Ms0[4] * n6[4]
+          + Ms0[5] * n6[5])
+    a1 = (Ms1[0] * n6[0] + Ms1[1] * n6[1] + Ms1[2] * n6[2] + Ms1[3] * n6[3] + Ms1[4] * n6[4]
+          + Ms1[5] * n6[5])
     # C(nu) nu_d, actuated rows, nu_d = (ud, vd, wd, 0, 0, rd):
     #   rows u, v, w: -S(a) (0, 0, rd) = (-a1 rd, a0 rd, 0);  row r: a1 ud - a0 vd
     Cn = (-a1 * rd, a0 * rd, 0.0, a1 * ud - a0 * vd)
@@ -536,12 +538,13 @@ def dynamic_control(nu_d, nu_d_dot, nu, phi: float, theta: float, psi: float,
     J = _rot(phi, theta, psi)
     Fx, Fy, Fz = _mul_t(J, e_x, 0.0, e_z)
     pos = (Fx, Fy, Fz, (math.cos(phi) / math.cos(theta)) * e_psi + float(lever_arm[0]) * Fy)
-    out = np.empty(4)
+    out = [0.0, 0.0, 0.0, 0.0]
     for i in range(4):
-        out[i] = (M4[i][0] * dd[0] + M4[i][1] * dd[1] + M4[i][2] * dd[2] + M4[i][3] * dd[3]
+        Mi = M4[i]
+        out[i] = (Mi[0] * dd[0] + Mi[1] * dd[1] + Mi[2] * dd[2] + Mi[3] * dd[3]
                   + Cn[i] + (Dl[i] + Dq[i] * abs(n4[i])) * nd[i] + G[i]
                   - k[i] * (n4[i] - nd[i]) - pos[i])
-    return out
+    return np.array(out)
 
 
 def dynamic_control_matrix(nu_d, nu_d_dot, nu, phi: float, theta: float, psi: float,

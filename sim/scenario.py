@@ -307,6 +307,7 @@ def build(sc: Scenario, seed: int | None = None):
         Randomness: ``SeedSequence(seed)`` spawns two children, the first for the nominal
         model's error signs, the second seeds the simulator (sensors, sonar, waves).
     """
+    from core.detect import DetectorConfig
     from core.engine import EngineConfig
     from sim.link import SimLink
     from sim.params import make_params
@@ -323,12 +324,12 @@ def build(sc: Scenario, seed: int | None = None):
     current = Current(sc.current["speed_mps"], sc.current["direction_deg"]) if sc.current else Current()
     world = World((scenario_wall(),), FLOOR_DEPTH_M, current, waves)
     sim_seed = int(ss_sim.generate_state(1)[0])
-    sonar_cfg = {"rate_hz": sc.sonar["rate_hz"], "range_m": sc.sonar["range_m"], "bin_m": sc.sonar["bin_m"]}
+    sonar_cfg = {"rate_hz": sc.sonar["rate_hz"], "range_max": sc.sonar["range_m"], "bin_m": sc.sonar["bin_m"]}
     simulator = Simulator(params, world, initial_pose(sc), np.zeros(6), sim_seed,
                           sonar_config=sonar_cfg)
     link = SimLink(simulator)
     nominal = NominalModel.from_params(make_params())  # the controller knows the reference set only
     if sc.model_error > 0:
         nominal = nominal.perturbed(sc.model_error, np.random.default_rng(ss_model))
-    cfg = EngineConfig(setpoint=sc.setpoint, gains=sc.gains, model=nominal)
+    cfg = EngineConfig(setpoint=sc.setpoint, gains=sc.gains, model=nominal, detector=DetectorConfig(min_range_m=0.8))
     return simulator, link, cfg

@@ -1,0 +1,250 @@
+"""``sonarservo run``: a scenario headless, in lockstep simulation, scored on the TRUE state.
+
+    sonarservo run SCENARIO [--seed N] [--duration S] [--json PATH|-] [--csv PATH] [--record PATH]
+
+SCENARIO is a built-in name (``paper-calm``, ``paper-waves``) or a TOML file
+(:mod:`sim.scenario`). The engine is armed at t = 0 and runs at its control rate; the
+simulator advances one control period per tick. Metrics use the simulator's true state (not
+the estimate) from ``settle_s`` on: errors of the sonar-to-wall distance x, the wall-relative
+yaw psi, the depth z of CO, and the along-wall velocity of the sonar point (1 s moving
+averages for ``eydot``), each against the setpoint in force at that time.
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import sys
+import time
+from typing import Any
+
+import numpy as np
+
+LEVER_X = 0.35
+
+CSV_COLUMNS = ("t", "mode", "x_true", "x_est", "x_d", "psi_true_deg", "psi_est_deg", "psi_d_deg",
+               "z_true", "z_est", "z_d", "ydot_true", "ydot_est", "ydot_d", "X", "Y", "Z", "N")
+
+
+def true_wall_state(eta: np.ndarray, nu: np.ndarray, wall: Any, lever_x: float = LEVER_X
+                    ) -> tuple[float, float, float, float]:
+    """True (x, psi, z, ydot) from the simulator's state.
+
+    Parameters
+    ----------
+    eta : (6,) NED pose of CO; nu : (6,) body velocity at CO; wall : sim.world.Wall
+
+    Returns
+    -------
+    x : sonar-to-wall distance, m; psi : wall-relative yaw, rad; z : depth of CO, m;
+    ydot : velocity of the sonar point along the wall ({I} y), m/s.
+    """
+    n, e, z, phi, theta, psi = (float(a) for a in eta[:6])
+    u, v, w, p, q, r = (float(a) for a in nu[:6])
+    cf, sf, ct, st, cp, sp = (math.cos(phi), math.sin(phi), math.cos(theta), math.sin(theta),
+                              math.cos(psi), math.sin(psi))
+    # first two rows of R (= J1, eq. 2) times the lever arm (l, 0, 0) and the sonar velocity
+    # v_s = v + omega x (l, 0, 0) = (u, v + l r, w - l q)
+    R00, R01, R02 = cp * ct, cp * st * sf - sp * cf, cp * cf * st + sp * sf
+    R10, R11, R12 = sp * ct, sf * st * sp + cp * cf, st * sp * cf - cp * sf
+    ps = (n + R00 * lever_x, e + R10 * lever_x)
+    vs = (u, v + lever_x * r, w - lever_x * q)
+    vn = R00 * vs[0] + R01 * vs[1] + R02 * vs[2]
+    ve = R10 * vs[0] + R11 * vs[1] + R12 * vs[2]
+    al = wall.along
+    return (wall.distance(ps), wall.relative_yaw(psi), z, float(al[0] * vn + al[1] * ve))
+
+
+def _moving_average(a: np.ndarray, n: int) -> np.ndarray:
+    if len(a) < n:
+        return np.array([a.mean()]) if len(a) else a
+    c = np.cumsum(np.insert(a, 0, 0.0))
+    return (c[n:] - c[:-n]) / n
+
+
+def run_scenario(scenario: Any, seed: int | None = None, duration: float | None = None,
+                 record: str | None = None, keep_series: bool = True) -> dict:
+    """Run one scenario in lockstep and score it.
+
+    Returns
+    -------
+    dict
+        ``summary`` (the JSON metrics) and, if ``keep_series``, ``series`` (an array with
+        the :data:`CSV_COLUMNS` except ``mode``, one row per tick) and ``modes``.
+    """
+    from core.clock import run_lockstep
+    from core.engine import Engine
+    from core.recorder import Recorder
+    from sim.scenario import build, scenario_wall
+
+    sc = scenario
+    seed = sc.seed if seed is None else int(seed)
+    dur = sc.duration_s if duration is None else float(duration)
+    if not (math.isfinite(dur) and dur > 0):
+        raise ValueError(f"--duration: {duration!r} must be a positive number of seconds")
+    settle = min(sc.settle_s, dur)
+    simulator, link, cfg = build(sc, seed)
+    wall = scenario_wall()
+
+    def truth() -> dict:
+        x, psi, z, _ = true_wall_state(simulator.eta, simulator.nu, wall)
+        return {"x": x, "psi_deg": math.degrees(psi), "z": z}
+
+    rec = Recorder(record) if record else None
+    engine = Engine(link, cfg, truth=truth, recorder=rec)
+    if rec is not None:
+        rec.write("header", 0.0, {"scenario": sc.name, "source": sc.source, "seed": seed,
+                                  "duration_s": dur, "settle_s": settle})
+    ack = engine.command({"op": "arm"})
+    if not ack.get("ok"):
+        raise RuntimeError(f"could not arm the simulated vehicle: {ack}")
+    n = int(round(dur * cfg.control_rate_hz))
+    rows = np.empty((n, len(CSV_COLUMNS) - 1))
+    modes: list[str] = []
+    sat_ticks = 0
+    sched = list(sc.schedule)
+    k = 0
+
+    def on_tick(eng: Any) -> None:
+        nonlocal k, sat_ticks
+        t = eng.t
+        while sched and sched[0].t_s <= t + 1e-9:
+            item = sched.pop(0)
+            a = eng.command({"op": "set", "values": dict(item.values)})
+            if not a.get("ok"):
+                raise RuntimeError(f"schedule at {item.t_s} s rejected: {a.get('error')}")
+        x, psi, z, yd = true_wall_state(simulator.eta, simulator.nu, wall)
+        est = eng.estimate
+        sp = eng.follower.setpoint
+        tau = eng.tau
+        if k < n:
+            rows[k] = (t, x, est.x, sp.x_d, math.degrees(psi), math.degrees(est.psi), sp.psi_d_deg,
+                       z, est.z, sp.z_d, yd, est.ydot, sp.ydot_d, tau[0], tau[1], tau[2], tau[3])
+            modes.append(eng.mode)
+        if eng.saturated.any() and eng.mode not in ("DISARMED", "FAILSAFE"):
+            sat_ticks += 1
+        k += 1
+
+    w0 = time.perf_counter()
+    try:
+        ticks = run_lockstep(engine, link, dur, on_tick)
+    finally:
+        wall_time = time.perf_counter() - w0
+    rows = rows[:min(k, n)]
+    t = rows[:, 0]
+    m = t >= settle - 1e-9
+    ex = rows[:, 1] - rows[:, 3]
+    epsi = np.degrees(np.vectorize(_wrap)(np.radians(rows[:, 4] - rows[:, 6])))
+    ez = rows[:, 7] - rows[:, 9]
+    eyd = rows[:, 10] - rows[:, 12]
+    nav = max(1, int(round(cfg.control_rate_hz)))  # 1 s
+    eyd_avg = _moving_average(eyd, nav)
+    t_avg = t[nav - 1:] if len(t) >= nav else t[-1:]
+    m_avg = t_avg >= settle - 1e-9
+
+    def mx(a: np.ndarray, mask: np.ndarray) -> float:
+        return float(np.abs(a[mask]).max()) if mask.any() else math.nan
+
+    def rms(a: np.ndarray, mask: np.ndarray) -> float:
+        return float(np.sqrt(np.mean(a[mask] ** 2))) if mask.any() else math.nan
+
+    summary = {
+        "scenario": sc.name, "seed": seed, "duration_s": dur, "settle_s": settle,
+        "ex_max_m": mx(ex, m), "epsi_max_deg": mx(epsi, m), "ez_max_m": mx(ez, m),
+        "eydot_max_mps": mx(eyd_avg, m_avg),
+        "ex_rms_m": rms(ex, m), "epsi_rms_deg": rms(epsi, m), "ez_rms_m": rms(ez, m),
+        "eydot_rms_mps": rms(eyd_avg, m_avg),
+        "min_wall_distance_m": float(rows[:, 1].min()) if len(rows) else math.nan,
+        "fixes_accepted": engine.fixes_accepted, "fixes_rejected": engine.fixes_rejected,
+        "saturation_fraction": sat_ticks / max(1, ticks),
+        "final_mode": engine.mode,
+        "servoing_fraction_after_settle": (float(np.mean([md == "SERVOING" for md, keep in zip(modes, m) if keep]))
+                                           if m.any() else math.nan),
+        "ticks": ticks, "wall_time_s": wall_time,
+        "realtime_factor": dur / wall_time if wall_time > 0 else math.inf,
+    }
+    if rec is not None:
+        rec.write("summary", engine.t, summary)
+        rec.close()
+    out = {"summary": summary}
+    if keep_series:
+        out["series"] = rows
+        out["modes"] = modes
+    return out
+
+
+def _wrap(a: float) -> float:
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def write_csv(path: str, series: np.ndarray, modes: list[str]) -> None:
+    try:
+        fh = open(path, "w", newline="", encoding="utf-8")
+    except OSError as exc:
+        raise ValueError(f"--csv: cannot write {path!r}: {exc}") from None
+    with fh:
+        wr = csv.writer(fh)
+        wr.writerow(CSV_COLUMNS)
+        for row, mode in zip(series, modes):
+            vals = [f"{v:.6f}" if math.isfinite(v) else "" for v in row]
+            wr.writerow([vals[0], mode, *vals[1:]])
+
+
+def format_summary(s: dict) -> str:
+    lines = [
+        f"scenario {s['scenario']}  seed {s['seed']}  {s['duration_s']:g} s simulated "
+        f"(metrics from {s['settle_s']:g} s, true state)",
+        f"  distance x   max |e| {s['ex_max_m'] * 100:6.2f} cm   rms {s['ex_rms_m'] * 100:6.2f} cm",
+        f"  yaw psi      max |e| {s['epsi_max_deg']:6.2f} deg  rms {s['epsi_rms_deg']:6.2f} deg",
+        f"  depth z      max |e| {s['ez_max_m'] * 100:6.2f} cm   rms {s['ez_rms_m'] * 100:6.2f} cm",
+        f"  along-wall   max |e| {s['eydot_max_mps'] * 1000:6.2f} mm/s (1 s averages)",
+        f"  closest to wall {s['min_wall_distance_m']:.2f} m; fixes {s['fixes_accepted']} accepted, "
+        f"{s['fixes_rejected']} rejected; saturated {s['saturation_fraction'] * 100:.1f} % of ticks; "
+        f"final mode {s['final_mode']}",
+        f"  wall time {s['wall_time_s']:.2f} s = {s['realtime_factor']:.0f}x real time",
+    ]
+    return "\n".join(lines)
+
+
+def _json_safe(d: dict) -> dict:
+    return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in d.items()}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="sonarservo run", description=__doc__.split("\n\n")[0])
+    ap.add_argument("scenario", help="built-in name (paper-calm, paper-waves) or a TOML file")
+    ap.add_argument("--seed", type=int, default=None, help="seed (default: the scenario's [run] seed)")
+    ap.add_argument("--duration", type=float, default=None, help="simulated seconds (default: the scenario's)")
+    ap.add_argument("--json", metavar="PATH|-", default=None, help="write the metrics as JSON ('-' = stdout)")
+    ap.add_argument("--csv", metavar="PATH", default=None, help="write the time series as CSV")
+    ap.add_argument("--record", metavar="PATH", default=None, help="record everything to a JSON-lines log")
+    args = ap.parse_args(argv)
+    from sim.scenario import ScenarioError, load_scenario
+    try:
+        sc = load_scenario(args.scenario)
+        if args.seed is not None and args.seed < 0:
+            raise ValueError(f"--seed: {args.seed} must be >= 0")
+        res = run_scenario(sc, args.seed, args.duration, args.record, keep_series=args.csv is not None)
+        if args.csv:
+            write_csv(args.csv, res["series"], res["modes"])
+    except (ScenarioError, ValueError) as exc:
+        print(f"sonarservo run: {exc}", file=sys.stderr)
+        return 2
+    s = res["summary"]
+    if args.json == "-":
+        print(json.dumps(_json_safe(s), indent=1))
+    else:
+        print(format_summary(s))
+        if args.json:
+            try:
+                with open(args.json, "w", encoding="utf-8") as fh:
+                    json.dump(_json_safe(s), fh, indent=1)
+            except OSError as exc:
+                print(f"sonarservo run: --json: cannot write {args.json!r}: {exc}", file=sys.stderr)
+                return 2
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,256 @@
+"""Engine on the real simulator through SimLink: modes, failsafes, commands, telemetry, clocks."""
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+import threading
+import tomllib
+
+import numpy as np
+import pytest
+
+from core.clock import run_lockstep, run_realtime
+from core.engine import Engine, EngineConfig
+from core.messages import DvlSample
+from sim.scenario import build, load_scenario
+
+TELEMETRY_KEYS = {"t", "mode", "mode_reason", "armed", "estimate", "fix", "setpoint", "gains",
+                  "detector", "errors", "tau", "tau_max", "saturated", "loop", "links", "alerts",
+                  "frame_id", "fixes_accepted", "fixes_rejected", "truth"}
+
+
+def make(seed: int = 1, scenario: str = "paper-calm"):
+    sim, link, cfg = build(load_scenario(scenario), seed)
+    truth = lambda: {"x": sim.wall_truth().x, "psi_deg": math.degrees(sim.wall_truth().psi), "z": float(sim.eta[2])}
+    return sim, link, Engine(link, cfg, truth=truth)
+
+
+def run_until(eng, link, pred, t_max: float) -> float:
+    """Tick in lockstep until ``pred(eng)`` or ``t_max``; returns the time it became true."""
+    while eng.t < t_max:
+        link.advance(eng.config.period_s)
+        eng.tick()
+        if pred(eng):
+            return eng.t
+    raise AssertionError(f"condition not reached by {t_max} s (mode {eng.mode}: {eng.mode_reason})")
+
+
+class DvlDropout:
+    """The real SimLink with the DVL going silent between t_off and t_on (a cable pulled)."""
+
+    def __init__(self, link, t_off: float, t_on: float = math.inf):
+        self.link, self.t_off, self.t_on = link, t_off, t_on
+        self.last_dvl_t = -math.inf
+
+    def __getattr__(self, name):
+        return getattr(self.link, name)
+
+    @property
+    def armed(self):
+        return self.link.armed
+
+    def poll(self):
+        out = [s for s in self.link.poll()
+               if not (isinstance(s, DvlSample) and self.t_off <= s.t < self.t_on)]
+        for s in out:
+            if isinstance(s, DvlSample):
+                self.last_dvl_t = s.t
+        return out
+
+
+def test_disarmed_engine_commands_zero_thrust_far_from_the_setpoint():
+    sim, link, eng = make()
+    run_lockstep(eng, link, 3.0)
+    assert eng.mode == "DISARMED"
+    assert eng.fixes_accepted >= 4  # detection and fusion run, the wall is 4 m away...
+    assert abs(eng.estimate.x - 4.0) < 0.1
+    np.testing.assert_array_equal(eng.tau, np.zeros(4))  # ...but no thrust
+    np.testing.assert_array_equal(sim.thrust, np.zeros(4))
+    assert np.linalg.norm(sim.nu) == 0.0
+
+
+def test_arm_searches_then_servos_on_first_accepted_fix():
+    sim, link, eng = make()
+    ack = eng.command({"op": "arm"})
+    assert ack == {"ok": True, "op": "arm", "applied": {"armed": True, "mode": "SEARCHING"}}
+    link.advance(0.02)
+    eng.tick()
+    assert eng.mode == "SEARCHING"
+    # before any fix: station keeping, depth 0.2 m < 0.75 m so push down, nothing in surge/sway
+    assert eng.tau[2] > 5.0 and abs(eng.tau[0]) < 0.05 and abs(eng.tau[1]) < 0.05  # DVL noise only
+    t_servo = run_until(eng, link, lambda e: e.mode == "SERVOING", 3.0)
+    # first frame captured at 0.5 s, delivered 0.2 s later
+    assert 0.69 <= t_servo <= 0.75
+    assert eng.mode_reason == "wall acquired"
+    assert eng.tau[0] > 5.0  # 1.5 m too far: drive towards the wall
+
+
+def test_lost_wall_after_timeout_then_reacquired():
+    sim, link, eng = make()
+    eng.command({"op": "arm"})
+    run_lockstep(eng, link, 10.0)
+    assert eng.mode == "SERVOING"
+    assert eng.command({"op": "set", "key": "threshold", "value": 255})["ok"]
+    last_fix_t = eng.last_fix.t if eng.last_fix.accepted else None
+    t_lost = run_until(eng, link, lambda e: e.mode == "LOST WALL", 20.0)
+    # lost when the last accepted fix (captured at <= 10 s) is 3 s old
+    assert last_fix_t is not None and t_lost == pytest.approx(last_fix_t + 3.0, abs=0.03)
+    assert "no accepted fix" in eng.mode_reason
+    assert any("wall lost" in a["text"] for a in eng.alerts)
+    run_lockstep(eng, link, 1.0)
+    # station keeping: no surge/sway velocity demand, depth still held near 0.75 m
+    assert abs(sim.eta[2] - 0.75) < 0.05
+    assert eng.command({"op": "set", "key": "threshold", "value": 90})["ok"]
+    run_until(eng, link, lambda e: e.mode == "SERVOING", t_lost + 5.0)
+    assert eng.mode_reason == "wall reacquired"
+
+
+def test_failsafe_when_dvl_goes_silent_is_latched_until_rearmed():
+    sim, raw, _ = make()
+    link = DvlDropout(raw, t_off=5.0, t_on=8.0)
+    eng = Engine(link, EngineConfig(**{**_cfg_kwargs(raw)}))
+    eng.command({"op": "arm"})
+    t_fs = run_until(eng, link, lambda e: e.mode == "FAILSAFE", 8.0)
+    # stale once the last DVL sample (just before 5 s) is nav_stale_timeout_s = 1 s old
+    assert 4.7 < link.last_dvl_t < 5.0
+    assert link.last_dvl_t + 1.0 < t_fs <= link.last_dvl_t + 1.0 + 0.02 + 1e-9  # first tick after
+    assert eng.mode_reason.startswith("navigation stale: dvl")
+    run_lockstep(eng, link, 0.1)
+    np.testing.assert_array_equal(eng.tau, np.zeros(4))
+    np.testing.assert_array_equal(sim.tau_command, np.zeros(4))
+    assert any(a["level"] == "alarm" and "FAILSAFE" in a["text"] for a in eng.alerts)
+    # refused while the DVL is still silent
+    ack = eng.command({"op": "arm"})
+    assert not ack["ok"] and "dvl" in ack["error"]
+    run_lockstep(eng, link, 3.0)  # DVL back at 8 s: still latched
+    assert eng.mode == "FAILSAFE"
+    assert eng.command({"op": "arm"})["ok"]
+    run_until(eng, link, lambda e: e.mode == "SERVOING", eng.t + 2.0)
+
+
+def _cfg_kwargs(link):
+    # the same configuration that build() produced for this scenario
+    _, _, cfg = build(load_scenario("paper-calm"), 1)
+    return {f: getattr(cfg, f) for f in cfg.__dataclass_fields__}
+
+
+def test_link_closed_goes_failsafe_without_raising():
+    sim, link, eng = make()
+    eng.command({"op": "arm"})
+    run_lockstep(eng, link, 2.0)
+    link.close()
+    for _ in range(40):
+        eng.tick()  # must not raise although the link refuses commands now
+    assert eng.mode in ("FAILSAFE", "DISARMED")
+    assert not sim.armed
+    np.testing.assert_array_equal(sim.tau_command, np.zeros(4))
+
+
+def test_stop_zeroes_thrust_disarms_and_latches():
+    sim, link, eng = make()
+    eng.command({"op": "arm"})
+    run_lockstep(eng, link, 3.0)
+    assert np.abs(sim.thrust).max() > 1.0
+    ack = eng.command({"op": "stop"})
+    assert ack == {"ok": True, "op": "stop", "applied": {"armed": False, "mode": "FAILSAFE"}}
+    run_lockstep(eng, link, 0.5)
+    assert eng.mode == "FAILSAFE" and eng.mode_reason == "stop command"
+    np.testing.assert_array_equal(sim.thrust, np.zeros(4))
+    assert eng.command({"op": "arm"})["ok"]
+    run_lockstep(eng, link, 0.1)
+    assert eng.mode in ("SEARCHING", "SERVOING")
+
+
+def test_set_commands_ack_what_was_applied_and_reject_bad_values_whole():
+    sim, link, eng = make()
+    assert eng.command({"op": "set", "key": "kx", "value": 0.8}) == {"ok": True, "op": "set", "key": "kx", "applied": 0.8}
+    assert eng.follower.gains.kx == 0.8
+    bad = eng.command({"op": "set", "key": "x_d", "value": "abc"})
+    assert bad == {"ok": False, "op": "set", "key": "x_d", "error": "x_d: 'abc' is not a number"}
+    ack = eng.command({"op": "set", "key": "psi_d_deg", "value": "5"})
+    assert ack["ok"] and ack["applied"] == pytest.approx(5.0)
+    assert eng.follower.setpoint.psi_d == pytest.approx(math.radians(5.0))
+    # several at once: one bad value -> nothing applied
+    ack = eng.command({"op": "set", "values": {"x_d": 3.0, "kz": 0.9, "ransac_iters": -4}})
+    assert not ack["ok"] and "ransac_iters" in ack["error"]
+    assert eng.follower.setpoint.x_d == 2.5 and eng.follower.gains.kz == 0.5
+    ack = eng.command({"op": "set", "values": {"x_d": 3.0, "kz": 0.9, "ransac_iters": 100}})
+    assert ack == {"ok": True, "op": "set", "applied": {"x_d": 3.0, "kz": 0.9, "ransac_iters": 100}}
+    assert eng.detector.config.ransac_iters == 100
+    unknown = eng.command({"op": "set", "key": "kq", "value": 1})
+    assert not unknown["ok"] and unknown["error"].startswith("kq: unknown key")
+    assert not eng.command({"op": "launch"})["ok"]
+    out = eng.command({"op": "set", "key": "kr", "value": 1000})
+    assert out["error"] == "kr: 1000 is out of bounds (0, 100]"
+
+
+def test_revert_and_save_defaults(tmp_path):
+    sim, link, eng = make()
+    eng.command({"op": "set", "values": {"x_d": 3.0, "kx": 0.9}})
+    assert eng.command({"op": "revert"})["applied"]["setpoint"]["x_d"] == 2.5
+    assert eng.follower.gains.kx == 0.7
+    eng.command({"op": "set", "values": {"x_d": 3.0, "threshold": 120}})
+    p = tmp_path / "defaults.toml"
+    ack = eng.command({"op": "save_defaults", "path": str(p)})
+    assert ack["ok"]
+    saved = tomllib.loads(p.read_text())
+    assert saved["setpoint"]["x_d"] == 3.0 and saved["detector"]["threshold"] == 120.0
+    eng.command({"op": "set", "values": {"x_d": 2.0, "threshold": 80}})
+    eng.command({"op": "revert"})
+    assert eng.follower.setpoint.x_d == 3.0 and eng.detector.config.threshold == 120.0
+    bad = eng.command({"op": "save_defaults", "path": str(tmp_path / "no" / "such" / "dir.toml")})
+    assert not bad["ok"] and "cannot write" in bad["error"]
+
+
+def test_telemetry_is_strict_json_with_the_console_schema():
+    sim, link, eng = make()
+    eng.command({"op": "arm"})
+    run_lockstep(eng, link, 2.0)
+    tel = eng.telemetry()
+    text = json.dumps(tel, allow_nan=False)  # strict JSON: no NaN/inf
+    tel = json.loads(text)
+    assert TELEMETRY_KEYS <= set(tel)
+    assert tel["mode"] == "SERVOING" and tel["armed"] is True
+    assert set(tel["estimate"]) >= {"x", "psi", "z", "ydot", "u", "v", "w", "r", "phi", "theta", "fix_age_s", "valid"}
+    assert set(tel["setpoint"]) == {"x_d", "psi_d_deg", "z_d", "ydot_d"}
+    assert set(tel["errors"]) == {"e_x", "e_psi_deg", "e_z", "e_ydot"}
+    assert set(tel["fix"]["alternatives"]) == {"lsq", "hough"}
+    assert tel["tau_max"] == [40.0, 20.0, 40.0, 8.0]
+    assert set(tel["loop"]) >= {"rate_hz", "period_ms_mean", "period_ms_p99", "compute_ms_p99", "overruns"}
+    assert tel["loop"]["rate_hz"] == pytest.approx(50.0)
+    assert {"dvl", "gyro", "depth", "sonar"} <= set(tel["links"])
+    assert tel["links"]["sonar"]["rate_hz"] == pytest.approx(2.0, rel=0.05)
+    # frames captured at 0, 0.5, 1.0, 1.5 s arrive 0.2 s later; the one at 0 s predates the
+    # estimator's first tick and may be refused by it (counted as rejected then)
+    assert tel["frame_id"] == 4 and tel["fixes_accepted"] + tel["fixes_rejected"] == 4
+    assert tel["fixes_accepted"] >= 3
+    # truth and estimate agree to a few cm 2 s into the run
+    assert abs(tel["truth"]["x"] - tel["estimate"]["x"]) < 0.06
+    # e_x is the distance error x - x_d (too far = positive)
+    assert tel["errors"]["e_x"] == pytest.approx(tel["estimate"]["x"] - 2.5, abs=1e-9)
+    fid, frame, fix = eng.latest_frame()
+    assert fid == 4 and frame.image.ndim == 2 and fix.t == frame.t == 1.5
+
+
+def test_engine_module_imports_neither_textual_nor_sim():
+    code = ("import sys, core.engine; bad = [m for m in sys.modules if m == 'textual' or m.startswith('textual.')"
+            " or m == 'sim' or m.startswith('sim.')]; print(bad); sys.exit(1 if bad else 0)")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stdout + r.stderr
+
+
+def test_lockstep_runs_whole_periods_and_realtime_paces_sim_time():
+    sim, link, eng = make()
+    assert run_lockstep(eng, link, 1.0) == 50
+    assert sim.t == pytest.approx(1.0)
+    stop = threading.Event()
+    timer = threading.Timer(0.4, stop.set)
+    timer.start()
+    n = run_realtime(eng, link, speed=5.0, stop=stop)
+    timer.join()
+    assert n > 0
+    assert sim.t == pytest.approx(1.0 + n * 0.02)  # one control period of sim time per tick
+    with pytest.raises(ValueError, match="speed"):
+        run_realtime(eng, link, speed=0.0, stop=stop)
