@@ -54,6 +54,8 @@ DEFAULT_DT = 0.01
 MEAN_POSITION_TAU_S = 10.0
 
 N_STATE = 19
+#: |theta| limit, rad: J2 (eq. 3) is singular at 90 deg; the paper assumes small pitch (eq. 4)
+THETA_LIMIT = math.radians(85.0)
 ETA, NU, THR, PMEAN = 0, 6, 12, 16
 #: indices into nu / tau of the actuated DOFs X, Y, Z, N
 ACTUATED = (0, 1, 2, 5)
@@ -512,6 +514,8 @@ def rk4_advance_nb(buf, Wv, k0, n):
 
     ``buf`` layout: state [B_X:B_X+19], held command tau6 [B_TAU:+6], dt in ms [B_DTMS],
     packed parameters [B_P:+N_P], then scratch. t = k dt_ms / 1000 at the start of each step.
+    Returns the number of steps done: fewer than ``n`` when a step would leave the state
+    non-finite or put |theta| at the J2 singularity (>= 85 deg); that step is not applied.
     """
     x = buf[B_X:B_X + N_STATE]
     tau6 = buf[B_TAU:B_TAU + 6]
@@ -522,8 +526,14 @@ def rk4_advance_nb(buf, Wv, k0, n):
     dt = dt_ms / 1000.0
     for i in range(n):
         _rk4_into((k0 + i) * dt_ms / 1000.0, dt, x, tau6, P, Wv, out, wk)
+        s = 0.0
+        for j in range(N_STATE):
+            s += out[j]
+        if not math.isfinite(s) or abs(out[4]) >= THETA_LIMIT:
+            return i  # the failing step is not committed
         for j in range(N_STATE):
             x[j] = out[j]
+    return n
 
 
 def dt_to_ms(dt: float | None) -> int:
@@ -575,6 +585,9 @@ class VehicleModel:
         self.P = self._buf[B_P:B_P + N_P]
         self.Wv = waves.table()
         self.x[ETA:ETA + 6] = _vec6("eta0", eta0)
+        if abs(self.x[4]) >= THETA_LIMIT:
+            raise ValueError(f"eta0: pitch {math.degrees(self.x[4]):.1f} deg is at the Euler "
+                             "singularity of J2 (|theta| must be < 85 deg)")
         self.x[NU:NU + 6] = _vec6("nu0", nu0)
         self.x[PMEAN:PMEAN + 3] = self.x[0:3]
         self.k = 0
@@ -593,8 +606,20 @@ class VehicleModel:
         self.tau6[:] = np.asarray(tau6, dtype=float).reshape(6)
 
     def step(self, n: int = 1) -> None:
-        """Advance ``n`` ticks with the held command."""
-        rk4_advance_nb(self._buf, self.Wv, self.k, n)
+        """Advance ``n`` ticks with the held command.
+
+        Raises
+        ------
+        FloatingPointError
+            If the state stops being finite (e.g. pitch driven to +-90 deg, where J2 is
+            singular); the state is then left as it was before the call.
+        """
+        done = rk4_advance_nb(self._buf, self.Wv, self.k, n)
+        if done != n:
+            self.k += done
+            raise FloatingPointError(
+                f"vehicle state left the valid range in the step from t = {self.t:g} s "
+                "(non-finite, or |theta| >= 85 deg where J2 is singular); state kept at that time")
         self.k += n
 
     def derivative(self) -> np.ndarray:

@@ -278,3 +278,26 @@ def test_free_neutral_body_rides_medium_wave_orbit_at_0p75m_without_sinking():
     assert amp_x == pytest.approx(a * fc, rel=0.04)  # CG below CB: pitch coupling adds ~2 %
     assert abs(X[-800:, 2].mean() - z0) < 0.01  # no sinking (kinematics at the body: +0.68 m)
     assert abs(cz[3]) < 1e-4 and abs(cx[3]) < 1e-4  # m/s
+
+
+def test_pitch_at_the_j2_singularity_is_rejected_not_integrated():
+    with pytest.raises(ValueError, match="pitch 89.0 deg"):
+        dyn.VehicleModel(DEFAULT_PARAMS, eta0=[0, 0, 1, 0, math.radians(89.0), 0])
+    m = dyn.VehicleModel(DEFAULT_PARAMS, eta0=[0, 0, 1, 0, 0, 0])
+    m.set_command([0, 0, 0, 0, 2000.0, 0])  # absurd pitch torque: flips the vehicle
+    with pytest.raises(FloatingPointError, match="theta"):
+        m.step(1000)
+    assert abs(m.x[4]) < dyn.THETA_LIMIT and np.all(np.isfinite(m.x))
+    assert 0 < m.k < 1000  # stopped at the last good tick
+
+
+def test_yaw_stays_wrapped_while_spinning():
+    m = dyn.VehicleModel(DEFAULT_PARAMS, eta0=[0, 0, 1, 0, 0, 3.0])
+    m.set_command([0, 0, 0, 0, 0, 8.0])
+    seen = []
+    for _ in range(200):
+        m.step(10)
+        seen.append(m.x[5])
+    seen = np.array(seen)
+    assert np.all((seen >= -math.pi) & (seen < math.pi))
+    assert np.any(np.abs(np.diff(seen)) > math.pi)  # it went round at least once

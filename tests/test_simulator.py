@@ -271,3 +271,20 @@ def test_full_simulator_is_deterministic_for_a_seed():
     a, b, c = run(21), run(21), run(22)
     assert a == b
     assert a != c
+
+
+def test_sonar_truth_is_the_pose_at_capture_not_at_delivery():
+    sonar = pytest.importorskip("sim.sonar")
+    s = Simulator(DEFAULT_PARAMS, WALL_WORLD, ETA0, np.array([0.3, 0, 0, 0, 0, 0]), 2,
+                  sensors_config=False, sonar_config=sonar.SonarConfig(rate_hz=2.0, latency_s=0.3),
+                  thruster_lag=False)
+    truth_at = {}
+    frames = []
+    for _ in range(150):
+        s.step()
+        truth_at[round(s.t, 3)] = s.wall_truth().x
+        frames += [f for f in s.drain() if isinstance(f, SonarFrame)]
+    assert [round(f.t, 3) for f in frames] == [0.0, 0.5, 1.0]
+    for f in frames[1:]:
+        assert f.truth.x == pytest.approx(truth_at[round(f.t, 3)], abs=1e-9)
+        assert f.truth.x - truth_at[round(f.t + 0.3, 3)] > 0.02  # it moved on since capture
