@@ -1,0 +1,154 @@
+"""The virtual vehicle (``sonarservo vehicle``): every device on its real wire format."""
+from __future__ import annotations
+
+import math
+import os
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from core.drivers.mavlink import mavutil
+from core.hwlink import HardwareLink
+from core.linkfile import load_linkfile
+from core.protocols.dsp3000 import Dsp3000Stream
+from sim.virtual import Dsp3000Device, PtyDevice, VirtualVehicle, main
+
+
+def wait_for(pred, timeout=3.0, step=0.01):
+    t_end = time.monotonic() + timeout
+    while time.monotonic() < t_end:
+        if pred():
+            return True
+        time.sleep(step)
+    return bool(pred())
+
+
+@pytest.fixture
+def veh(tmp_path):
+    v = VirtualVehicle("paper-calm", tmp_path / "dev")
+    v.start()
+    yield v
+    v.close()
+
+
+def test_cli_writes_a_valid_link_file_on_loopback_and_exits_after_duration(tmp_path):
+    link = tmp_path / "link.toml"
+    t0 = time.monotonic()
+    r = subprocess.run([sys.executable, "-m", "core.cli", "vehicle", "--link-out", str(link),
+                        "--run-dir", str(tmp_path / "dev"), "--duration", "1.0", "--seed", "3"],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    assert "scenario paper-calm" in r.stdout
+    lf = load_linkfile(link)
+    assert lf.sonar.host == "127.0.0.1" and lf.autopilot.url.startswith("udpin:127.0.0.1:")
+    assert {lf.dvl.port, lf.gyro.port, lf.depth.port} == {str(tmp_path / "dev" / d) for d in ("dvl", "gyro", "depth")}
+    assert lf.sonar.latency_s == pytest.approx(0.2) and lf.sonar.rate == 2.0
+    assert not (tmp_path / "dev" / "dvl").exists()  # ptys unplugged at exit
+    assert time.monotonic() - t0 < 60
+
+
+def test_cli_rejects_unknown_scenario_and_bad_key_file(tmp_path, capsys):
+    assert main(["no-such-scenario", "--link-out", str(tmp_path / "l.toml")]) == 2
+    err = capsys.readouterr().err
+    assert "sonarservo vehicle:" in err and "no-such-scenario" in err
+    key = tmp_path / "k.bin"
+    key.write_bytes(b"short")
+    assert main(["--link-out", str(tmp_path / "l.toml"), "--signing-key", str(key)]) == 2
+    assert "expected 32 bytes, found 5" in capsys.readouterr().err
+    assert not (tmp_path / "l.toml").exists()
+
+
+def test_every_device_delivers_through_hardware_link_at_its_rate(veh):
+    hw = HardwareLink(veh.write_linkfile(veh.run_dir / "link.toml"))
+    try:
+        assert wait_for(lambda: all(not h.stale for h in hw.health().values()), 10.0), hw.health()
+        time.sleep(3.2)
+        h = hw.health()
+        for name, hz in {"dvl": 5.0, "gyro": 100.0, "depth": 10.0, "sonar": 2.0, "attitude": 10.0,
+                         "thrusters": 1.0}.items():
+            assert h[name].rate_hz == pytest.approx(hz, rel=0.15), (name, h[name])
+            assert h[name].connected and h[name].decode_errors == 0, (name, h[name])
+        s = hw.poll()
+        depth = [x for x in s if type(x).__name__ == "DepthSample"]
+        # Keller F73 P1 -> depth: the scenario starts at 0.2 m
+        assert depth[-1].z == pytest.approx(veh.simulator.eta[2], abs=0.01)
+        assert not hw.armed
+    finally:
+        hw.close()
+
+
+def test_armed_thrust_reaches_the_simulator_and_pilot_timeout_zeroes_it(veh):
+    gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{veh.mav_port}", source_system=255, source_component=190)
+    try:
+        hb = gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=3)
+        assert hb is not None and hb.type == 12 and hb.autopilot == 3 and hb.get_srcSystem() == 1
+        gcs.mav.heartbeat_send(6, 8, 0, 0, 0)
+        gcs.mav.command_long_send(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)
+        ack = gcs.recv_match(type="COMMAND_ACK", blocking=True, timeout=2)
+        assert ack is not None and ack.command == 400 and ack.result == 0
+        for _ in range(5):
+            gcs.mav.manual_control_send(1, 500, 0, 500, -250, 0)  # half surge, quarter yaw to port
+            time.sleep(0.1)
+        assert wait_for(lambda: veh.simulator.armed, 1.0)
+        np.testing.assert_allclose(veh.simulator.tau_command, [20.0, 0.0, 0.0, -2.0], atol=1e-9)
+        t_last = time.monotonic()
+        assert wait_for(lambda: not veh.mav.armed, 4.0)  # FS_PILOT_TIMEOUT 3 s
+        assert 2.9 <= time.monotonic() - t_last <= 3.4
+        assert wait_for(lambda: not veh.simulator.armed, 0.5)
+        time.sleep(0.05)
+        np.testing.assert_array_equal(veh.simulator.tau_command, np.zeros(4))
+    finally:
+        gcs.close()
+
+
+def test_dvl_unplugged_mid_run_reconnects_and_resumes(veh):
+    hw = HardwareLink(veh.write_linkfile(veh.run_dir / "link.toml"))
+    try:
+        assert wait_for(lambda: not hw.health()["dvl"].stale, 5.0)
+        veh.dvl_dev.unplug()
+        assert wait_for(lambda: not hw.health()["dvl"].connected, 1.0)
+        time.sleep(1.2)
+        h = hw.health()["dvl"]
+        assert h.stale and not h.connected
+        assert not hw.health()["gyro"].stale  # the other devices carry on
+        veh.dvl_dev.replug()
+        assert wait_for(lambda: hw.health()["dvl"].connected and not hw.health()["dvl"].stale, 5.0)
+        hw.poll()
+        time.sleep(1.0)
+        assert sum(type(s).__name__ == "DvlSample" for s in hw.poll()) >= 4
+    finally:
+        hw.close()
+
+
+def test_dsp3000_device_honours_rate_angle_and_zero_commands(tmp_path):
+    dev = PtyDevice(tmp_path / "g")
+    gyro = Dsp3000Device(dev, rate_hz=100.0)
+    import serial
+    host = serial.Serial(str(tmp_path / "g"), 38400, timeout=0.2)
+    stream = Dsp3000Stream()
+    try:
+        r = math.radians(10.0)  # 10 deg/s
+        def run(seconds):
+            n = int(round(seconds / 0.01))
+            for _ in range(n):
+                gyro.feed(r, 0.01, gyro_t[0])
+                gyro_t[0] += 0.01
+            time.sleep(0.05)
+            return [x.value for x in stream.feed(host.read(host.in_waiting))]
+        gyro_t = [0.0]
+        vals = run(0.5)
+        assert gyro.mode == "R" and vals[-1] == pytest.approx(10.0, abs=1e-6)
+        host.write(b"AAA")
+        time.sleep(0.05)
+        vals = run(0.5)
+        assert gyro.mode == "A" and vals[-1] == pytest.approx(0.1, abs=1e-6)  # deg per 10 ms
+        host.write(b"ZZZPPP")
+        time.sleep(0.05)
+        vals = run(1.0)
+        assert gyro.mode == "P" and vals[-1] == pytest.approx(10.0, abs=0.2)  # 1 s at 10 deg/s since Z
+    finally:
+        host.close()
+        dev.close()
