@@ -1,0 +1,728 @@
+"""Wall detection from one imaging-sonar frame (paper II-B-1).
+
+Per frame: optional Gaussian smoothing (the paper's 7x7 Gaussian as a cheap stand-in for a
+median filter), a threshold, a minimum-range gate that drops the vehicle's own returns, the
+first bin above the threshold in each beam (the wall is assumed to be the closest reflector),
+polar to Cartesian with the per-beam bearings, and three line fits on the same points:
+RANSAC (drives the controller by default), ordinary least squares and a Hough transform.
+
+Sonar frame {s}: X forward, Y starboard, origin at the sonar head. The wall, at distance
+``x`` and wall-relative yaw ``psi`` (0 facing the wall square on, clockwise positive, as
+:meth:`sim.world.Wall.relative_yaw`), is the line::
+
+    X cos(psi) - Y sin(psi) = x      <=>      X = Y tan(psi) + x / cos(psi)
+
+so with the slope form ``X = s Y + d0``: ``x = d0 / sqrt(1 + s^2)``, ``psi = atan(s)``.
+Internally lines are kept in normal form ``n . p = c`` with ``|n| = 1`` and ``c >= 0``;
+then ``n = (cos psi, -sin psi)`` and ``x = c``.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field, fields, replace as _dc_replace
+from typing import Any
+
+import cv2
+import numpy as np
+
+from core.messages import SonarFrame
+
+FITS = ("ransac", "lsq", "hough")
+SMOOTH_MODES = ("2d", "range")
+
+# Hough accumulator resolution (documented in the README): a coarse pass over psi in
+# [-HOUGH_PSI_MAX, +HOUGH_PSI_MAX] then a fine pass around the coarse peak.
+HOUGH_PSI_MAX_DEG = 85.0
+HOUGH_COARSE_DEG, HOUGH_COARSE_M = 2.0, 0.05
+HOUGH_FINE_DEG, HOUGH_FINE_M = 0.1, 0.005
+HOUGH_FINE_SPAN_DEG, HOUGH_FINE_SPAN_M = 2.0, 0.10
+
+
+# --------------------------------------------------------------------------------------------
+# configuration
+# --------------------------------------------------------------------------------------------
+def _number(name: str, value: Any) -> float:
+    """Coerce a config value to float or raise ValueError naming the field."""
+    if isinstance(value, bool):
+        raise ValueError(f"{name}: {value!r} is not a number")
+    if isinstance(value, str):
+        try:
+            value = float(value)
+        except ValueError:
+            raise ValueError(f"{name}: {value!r} is not a number") from None
+    try:
+        out = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name}: {value!r} is not a number") from None
+    if math.isnan(out):
+        raise ValueError(f"{name}: NaN is not allowed")
+    return out
+
+
+def _integer(name: str, value: Any) -> int:
+    out = _number(name, value)
+    if not math.isfinite(out) or out != int(out):
+        raise ValueError(f"{name}: {value!r} is not an integer")
+    return int(out)
+
+
+def _in_range(name: str, v: float, lo: float, hi: float, *, lo_open: bool = False,
+              unit: str = "") -> None:
+    ok = (v > lo if lo_open else v >= lo) and v <= hi
+    if not ok:
+        lb = "(" if lo_open else "["
+        raise ValueError(f"{name}: {v:g} is out of range, allowed {lb}{lo:g}, {hi:g}]{unit}")
+
+
+@dataclass(frozen=True, slots=True)
+class DetectorConfig:
+    """Wall-detector parameters (validated; bad values raise ValueError naming the field).
+
+    Attributes
+    ----------
+    smooth_px : int, default 7
+        Gaussian smoothing kernel, pixels: 0 = none, else odd in [3, 31] (paper: 7x7).
+    smooth_mode : {"2d", "range"}, default "2d"
+        "2d": ``smooth_px`` x ``smooth_px`` (range x beams) as in the paper; "range": along
+        range only (``smooth_px`` x 1), about half the cost.
+    threshold : float, default 105
+        Intensity a smoothed bin must exceed to count as a return, [0, 255].
+    min_range_m : float, default 0.6
+        Returns nearer than this (bin centre) are dropped (vehicle body, ring-down), [0, 100] m.
+    max_range_m : float or None, default None
+        Returns beyond this are dropped; None keeps the whole frame. (min_range_m, 1000] m.
+    beam_limit_deg : float or None, default None
+        Use only beams with ``|bearing| <= beam_limit_deg``; None = all. (0, 90] deg.
+    ransac_tol_m : float, default 0.05
+        RANSAC inlier tolerance on the perpendicular distance, (0, 5] m. Also the tolerance
+        for the inlier count/ratio of the lsq and Hough fits.
+    ransac_iters : int, default 200
+        RANSAC hypotheses (point pairs), [1, 10000].
+    min_inliers : int, default 20
+        A fix needs at least this many inliers (and points), [2, 100000].
+    min_inlier_ratio : float, default 0.3
+        A fix needs inliers / points at least this, [0, 1].
+    fit : {"ransac", "lsq", "hough"}, default "ransac"
+        Which fit gives the fix's x, psi (the other two go to ``WallFix.alternatives``).
+    max_jump_x_m : float, default 0.5
+        Reject a fix whose distance differs from the prediction by more, (0, inf] m.
+    max_jump_psi_deg : float, default 15
+        Reject a fix whose angle differs from the prediction by more, (0, 180] deg.
+    reacquire_frames : int, default 3
+        After this many consecutive jump rejections that agree with each other (within the
+        jump limits), accept the new wall: the prediction, not the sonar, is then wrong.
+        0 = never, [0, 1000].
+    seed : int, default 0
+        Seed of the RANSAC sampler, [0, 2**63 - 1].
+    """
+
+    smooth_px: int = 7
+    smooth_mode: str = "2d"
+    threshold: float = 105.0
+    min_range_m: float = 0.6
+    max_range_m: float | None = None
+    beam_limit_deg: float | None = None
+    ransac_tol_m: float = 0.05
+    ransac_iters: int = 200
+    min_inliers: int = 20
+    min_inlier_ratio: float = 0.3
+    fit: str = "ransac"
+    max_jump_x_m: float = 0.5
+    max_jump_psi_deg: float = 15.0
+    reacquire_frames: int = 3
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        set_ = object.__setattr__
+        k = _integer("smooth_px", self.smooth_px)
+        if k != 0 and (k < 3 or k > 31 or k % 2 == 0):
+            raise ValueError(f"smooth_px: {k} is not allowed, use 0 (none) or an odd size in [3, 31]")
+        set_(self, "smooth_px", k)
+        if self.smooth_mode not in SMOOTH_MODES:
+            raise ValueError(f"smooth_mode: {self.smooth_mode!r} is not one of {SMOOTH_MODES}")
+        v = _number("threshold", self.threshold)
+        _in_range("threshold", v, 0.0, 255.0)
+        set_(self, "threshold", v)
+        v = _number("min_range_m", self.min_range_m)
+        _in_range("min_range_m", v, 0.0, 100.0, unit=" m")
+        set_(self, "min_range_m", v)
+        if self.max_range_m is not None:
+            v = _number("max_range_m", self.max_range_m)
+            _in_range("max_range_m", v, self.min_range_m, 1000.0, lo_open=True, unit=" m")
+            set_(self, "max_range_m", v)
+        if self.beam_limit_deg is not None:
+            v = _number("beam_limit_deg", self.beam_limit_deg)
+            _in_range("beam_limit_deg", v, 0.0, 90.0, lo_open=True, unit=" deg")
+            set_(self, "beam_limit_deg", v)
+        v = _number("ransac_tol_m", self.ransac_tol_m)
+        _in_range("ransac_tol_m", v, 0.0, 5.0, lo_open=True, unit=" m")
+        set_(self, "ransac_tol_m", v)
+        n = _integer("ransac_iters", self.ransac_iters)
+        _in_range("ransac_iters", n, 1, 10000)
+        set_(self, "ransac_iters", n)
+        n = _integer("min_inliers", self.min_inliers)
+        _in_range("min_inliers", n, 2, 100000)
+        set_(self, "min_inliers", n)
+        v = _number("min_inlier_ratio", self.min_inlier_ratio)
+        _in_range("min_inlier_ratio", v, 0.0, 1.0)
+        set_(self, "min_inlier_ratio", v)
+        if self.fit not in FITS:
+            raise ValueError(f"fit: {self.fit!r} is not one of {FITS}")
+        v = _number("max_jump_x_m", self.max_jump_x_m)
+        _in_range("max_jump_x_m", v, 0.0, math.inf, lo_open=True, unit=" m")
+        set_(self, "max_jump_x_m", v)
+        v = _number("max_jump_psi_deg", self.max_jump_psi_deg)
+        _in_range("max_jump_psi_deg", v, 0.0, 180.0, lo_open=True, unit=" deg")
+        set_(self, "max_jump_psi_deg", v)
+        n = _integer("reacquire_frames", self.reacquire_frames)
+        _in_range("reacquire_frames", n, 0, 1000)
+        set_(self, "reacquire_frames", n)
+        n = _integer("seed", self.seed)
+        _in_range("seed", n, 0, 2**63 - 1)
+        set_(self, "seed", n)
+
+    def replace(self, **changes: Any) -> "DetectorConfig":
+        """A validated copy with ``changes`` applied; raises ValueError and changes nothing
+        on an unknown key or a bad value."""
+        known = {f.name for f in fields(self)}
+        unknown = sorted(set(changes) - known)
+        if unknown:
+            raise ValueError(f"unknown detector key(s) {unknown}; known: {sorted(known)}")
+        return _dc_replace(self, **changes)
+
+    def as_dict(self) -> dict[str, Any]:
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+
+# --------------------------------------------------------------------------------------------
+# the fix
+# --------------------------------------------------------------------------------------------
+@dataclass(frozen=True, slots=True, eq=False)
+class WallFix:
+    """The wall pose measured in one sonar frame.
+
+    Attributes
+    ----------
+    t : float
+        Capture time of the frame, s.
+    x : float
+        Distance from the sonar to the wall along its normal, m (NaN if no fit).
+    psi : float
+        Wall-relative yaw, rad (0 facing the wall, clockwise positive; NaN if no fit).
+    inliers : int
+        Points within ``ransac_tol_m`` of the chosen line.
+    inlier_ratio : float
+        ``inliers / len(points)`` (0 if there are no points).
+    rms_m : float
+        RMS perpendicular distance of the inliers to the line, m.
+    points : ndarray, shape (N, 2), float32
+        First returns (X forward, Y starboard), m, one per beam that had one.
+    inlier_mask : ndarray, shape (N,), bool
+        Which points are inliers of the chosen line.
+    method : str
+        The fit that produced x, psi ("ransac", "lsq", "hough").
+    accepted : bool
+        True when the fix may drive the controller.
+    reason : str
+        "ok" when accepted, else why not (e.g. "too few points (12 < 20)", "jump 1.02 m > 0.50 m").
+    alternatives : dict[str, tuple[float, float]]
+        The other two fits' (x, psi), m and rad (NaN when that fit failed).
+    compute_ms : float
+        Wall-clock time spent in :meth:`WallDetector.detect`, ms.
+    """
+
+    t: float
+    x: float
+    psi: float
+    inliers: int
+    inlier_ratio: float
+    rms_m: float
+    points: np.ndarray
+    inlier_mask: np.ndarray
+    method: str
+    accepted: bool
+    reason: str
+    alternatives: dict[str, tuple[float, float]] = field(default_factory=dict)
+    compute_ms: float = 0.0
+
+    @property
+    def psi_deg(self) -> float:
+        return math.degrees(self.psi)
+
+
+# --------------------------------------------------------------------------------------------
+# stages
+# --------------------------------------------------------------------------------------------
+def _check_frame(frame: SonarFrame) -> None:
+    img = frame.image
+    if not isinstance(img, np.ndarray) or img.ndim != 2:
+        raise ValueError(f"frame.image: expected a 2-D (n_bins, n_beams) array, got "
+                         f"{getattr(img, 'shape', type(img))}")
+    if img.dtype != np.uint8:
+        raise ValueError(f"frame.image: expected dtype uint8, got {img.dtype}")
+    b = np.asarray(frame.bearings)
+    if b.ndim != 1 or b.shape[0] != img.shape[1]:
+        raise ValueError(f"frame.bearings: expected shape ({img.shape[1]},) to match "
+                         f"image {img.shape}, got {b.shape}")
+    if not (frame.bin_m > 0.0 and math.isfinite(frame.bin_m)):
+        raise ValueError(f"frame.bin_m: {frame.bin_m!r} must be a positive range step, m")
+    if not math.isfinite(frame.range_start) or frame.range_start < 0.0:
+        raise ValueError(f"frame.range_start: {frame.range_start!r} must be >= 0 m")
+
+
+SEARCH_CHUNK_BINS = 256
+RANSAC_IRLS_ITERS = 3
+
+
+def _first_crossings(beam_major: np.ndarray, cfg: DetectorConfig
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """First bin above the threshold in each row (beam) of a beam-major image, smoothed.
+
+    The search walks outwards in range in chunks (``SEARCH_CHUNK_BINS`` bins, doubling) and smooths
+    only the chunk (plus the kernel's half-width on each side, so the values are exactly
+    those of smoothing the whole image) over the blocks of adjacent beams that have no
+    return yet: it stops as soon as every beam has one. Cost therefore scales with the range
+    of the farthest first return, not the frame's size. A beam whose gated range starts above
+    the threshold (ring-down or the vehicle's own structure running past ``min_range_m``)
+    only counts a return after it has dropped below the threshold once.
+
+    Parameters
+    ----------
+    beam_major : ndarray, shape (n_beams, n_bins), uint8
+    cfg : DetectorConfig  (smooth_px, smooth_mode, threshold)
+
+    Returns
+    -------
+    idx : ndarray (n_beams,) int64   bin of the first crossing, -1 if none
+    i0, i1 : ndarray (n_beams,) float64   smoothed intensity of the bin before and at idx
+    """
+    nbeam, nbin = beam_major.shape
+    k = cfg.smooth_px
+    half = k // 2
+    ksize = (k, k) if cfg.smooth_mode == "2d" else (k, 1)  # (along range, across beams)
+    thr = np.uint8(math.floor(cfg.threshold))  # integer I: I > thr <=> I > floor(thr)
+    idx = np.full(nbeam, -1, np.int64)
+    i0 = np.zeros(nbeam)
+    i1 = np.zeros(nbeam)
+    open_ = np.ones(nbeam, bool)
+    armed = np.ones(nbeam, bool)  # a below-threshold bin has been seen since the gate
+    first = True
+    runs = [(0, nbeam)]  # contiguous blocks of beams still without a return
+    a = 0
+    margin = max(half, 1)
+    chunk = SEARCH_CHUNK_BINS
+    while a < nbin:
+        b = min(nbin, a + chunk)
+        chunk *= 2  # few, growing chunks: per-call overhead stays small on long ranges
+        lo, hi = max(0, a - margin), min(nbin, b + half)
+        for b_lo, b_hi in runs:
+            blo, bhi = max(0, b_lo - half), min(nbeam, b_hi + half)
+            win = beam_major[blo:bhi, lo:hi]
+            if k:
+                win = cv2.GaussianBlur(win, ksize, 0, borderType=cv2.BORDER_REPLICATE)
+            # rows b_lo..b_hi of the block, columns a..b of the chunk
+            sub = win[b_lo - blo:b_hi - blo, a - lo:b - lo]
+            mask = sub > thr
+            r = np.arange(b_hi - b_lo)
+            if first:
+                armed[b_lo:b_hi] = ~mask[:, 0]
+            arm = armed[b_lo:b_hi]
+            if not arm.all():
+                # a run above the threshold that starts at the gate is ring-down or body
+                # return: a beam's return must rise out of a below-threshold bin
+                below = ~mask
+                j0 = below.argmax(axis=1)
+                j0 = np.where(below[r, j0], j0, mask.shape[1])
+                j0[arm] = 0
+                mask &= np.arange(mask.shape[1])[None, :] >= j0[:, None]
+                armed[b_lo:b_hi] = j0 < mask.shape[1]
+            j = mask.argmax(axis=1)
+            new = mask[r, j] & open_[b_lo:b_hi]
+            if new.any():
+                rr = r[new]
+                jj = j[new]
+                beams = rr + b_lo
+                idx[beams] = a + jj
+                i1[beams] = win[rr + (b_lo - blo), jj + (a - lo)]
+                i0[beams] = win[rr + (b_lo - blo), np.maximum(jj + (a - lo) - 1, 0)]
+                open_[beams] = False
+        first = False
+        still = np.flatnonzero(open_)
+        if still.size == 0:
+            break
+        # split the open beams into blocks separated by more than a kernel width
+        cut = np.flatnonzero(np.diff(still) > 2 * half + 1)
+        starts = np.concatenate(([still[0]], still[cut + 1]))
+        ends = np.concatenate((still[cut], [still[-1]])) + 1
+        runs = list(zip(starts.tolist(), ends.tolist()))
+        a = b
+    return idx, i0, i1
+
+
+def first_returns(frame: SonarFrame, cfg: DetectorConfig) -> np.ndarray:
+    """Leading edge of the first return above the threshold in each beam, as (X, Y) points.
+
+    Smoothing (``cv2.GaussianBlur``) runs on the gated, beam-limited crop of the frame,
+    transposed to beam-major so that the first-return search is a contiguous ``argmax`` per
+    beam. The range of a return is the linear interpolation of the threshold crossing between
+    the last bin below and the first bin above it (sub-bin), converted to Cartesian with the
+    beam's own bearing: ``X = r cos b`` (forward), ``Y = r sin b`` (starboard).
+
+    Parameters
+    ----------
+    frame : SonarFrame
+        image (n_bins, n_beams) uint8, bearings (n_beams,) rad.
+    cfg : DetectorConfig
+
+    Returns
+    -------
+    ndarray, shape (N, 2), float32
+        One point per beam with a return, m, ordered by beam.
+    """
+    img = frame.image
+    bearings = np.asarray(frame.bearings, dtype=np.float64)
+    n_bins, n_beams = img.shape
+    centres0 = frame.range_start + 0.5 * frame.bin_m
+    k0 = max(0, int(math.ceil((cfg.min_range_m - centres0) / frame.bin_m - 1e-9)))
+    k1 = n_bins
+    if cfg.max_range_m is not None:
+        k1 = min(n_bins, int(math.floor((cfg.max_range_m - centres0) / frame.bin_m + 1e-9)) + 1)
+    if cfg.beam_limit_deg is not None:
+        sel = np.flatnonzero(np.abs(bearings) <= math.radians(cfg.beam_limit_deg) + 1e-12)
+        c0, c1 = (int(sel[0]), int(sel[-1]) + 1) if sel.size else (0, 0)
+    else:
+        c0, c1 = 0, n_beams
+    if k1 - k0 < 1 or c1 - c0 < 1:
+        return np.zeros((0, 2), np.float32)
+    crop = img[k0:k1, c0:c1]
+    if crop.strides[1] != 1:  # cv2 needs contiguous rows; a gated crop of a C array has them
+        crop = np.ascontiguousarray(crop)
+    beam_major = cv2.transpose(crop)  # (n_beams_c, n_bins_c), range contiguous
+    idx, i0, i1 = _first_crossings(beam_major, cfg)
+    rows = np.flatnonzero(idx >= 0)
+    idx, i0, i1 = idx[rows], i0[rows], i1[rows]
+    thr = cfg.threshold
+    with np.errstate(divide="ignore", invalid="ignore"):
+        frac = np.where(idx > 0, (thr - i0) / (i1 - i0), 1.0)
+    frac = np.clip(frac, 0.0, 1.0)
+    # crossing between centre of bin (k-1) and centre of bin k: k - 1 + 0.5 + frac
+    r = frame.range_start + (k0 + idx - 0.5 + frac) * frame.bin_m
+    b = bearings[c0:c1][rows]
+    pts = np.empty((r.size, 2), np.float32)
+    pts[:, 0] = r * np.cos(b)
+    pts[:, 1] = r * np.sin(b)
+    return pts
+
+
+def _normal_to_pose(n: np.ndarray, c: float) -> tuple[float, float]:
+    """Line ``n . p = c`` (|n| = 1) -> (x, psi): ``x = |c|``, ``n = (cos psi, -sin psi)``."""
+    if c < 0.0:
+        n, c = -n, -c
+    return float(c), float(math.atan2(-n[1], n[0]))
+
+
+def tls_line(pts: np.ndarray, w: np.ndarray | None = None) -> tuple[np.ndarray, float]:
+    """(Weighted) total-least-squares line through points: the normal is the eigenvector of
+    the 2x2 (weighted) scatter matrix with the smallest eigenvalue.
+
+    Parameters
+    ----------
+    pts : ndarray, shape (N, 2), N >= 2, m
+    w : ndarray, shape (N,), optional
+        Non-negative weights (default all 1).
+
+    Returns
+    -------
+    n : ndarray, shape (2,)  unit normal
+    c : float  offset, m, with ``n . p = c`` on the line
+    """
+    p = np.asarray(pts, dtype=np.float64)
+    if w is None:
+        mean = p.mean(axis=0)
+        d = p - mean
+        dw = d
+    else:
+        mean = (w @ p) / w.sum()
+        d = p - mean
+        dw = d * w[:, None]
+    sxx, syy, sxy = float(dw[:, 0] @ d[:, 0]), float(dw[:, 1] @ d[:, 1]), float(dw[:, 0] @ d[:, 1])
+    # smallest-eigenvalue eigenvector of [[sxx, sxy], [sxy, syy]] in closed form
+    theta = 0.5 * math.atan2(2.0 * sxy, sxx - syy)  # direction of the largest spread
+    n = np.array([-math.sin(theta), math.cos(theta)])
+    return n, float(n @ mean)
+
+
+def fit_ransac(pts: np.ndarray, tol: float, iters: int, rng: np.random.Generator
+               ) -> tuple[np.ndarray, float, np.ndarray] | None:
+    """RANSAC line fit, vectorised: all ``iters`` point pairs drawn at once.
+
+    Every hypothesis (the line through a random pair) is scored at once on an (iters, N)
+    float32 matrix of perpendicular distances; the hypothesis with the most inliers (ties: the
+    smallest sum of inlier distances) wins, and its consensus set is refitted by total least
+    squares, then the inliers of the refitted line are refitted once more.
+
+    Parameters
+    ----------
+    pts : ndarray, shape (N, 2), m
+    tol : float  inlier tolerance on the perpendicular distance, m
+    iters : int  number of hypotheses
+    rng : numpy Generator
+
+    Returns
+    -------
+    (n, c, inlier_mask) with ``n . p = c`` or None when fewer than 2 distinct points.
+    """
+    p = np.asarray(pts, dtype=np.float64)
+    N = p.shape[0]
+    if N < 2:
+        return None
+    p32 = p.astype(np.float32)
+    ij = rng.integers(0, N, size=(2, iters))
+    a, b = p32[ij[0]], p32[ij[1]]
+    d = b - a
+    norm = np.hypot(d[:, 0], d[:, 1])
+    ok = norm > 1e-6
+    if not ok.any():
+        return None
+    norm[~ok] = 1.0
+    L = np.empty((iters, 2), np.float32)          # unit normals of the hypotheses
+    L[:, 0] = -d[:, 1] / norm
+    L[:, 1] = d[:, 0] / norm
+    c = (L * a).sum(axis=1)
+    res = L @ p32.T                                # (iters, N) perpendicular distances
+    res -= c[:, None]
+    np.abs(res, out=res)
+    inl = res < np.float32(tol)
+    count = np.count_nonzero(inl, axis=1)
+    count[~ok] = -1
+    best = count.max()
+    cand = np.flatnonzero(count == best)
+    if cand.size > 1:
+        cost = np.where(inl[cand], res[cand], 0.0).sum(axis=1)
+        j = int(cand[np.argmin(cost)])
+    else:
+        j = int(cand[0])
+    mask = inl[j]
+    if mask.sum() < 2:
+        return None
+    n, cc = tls_line(p[mask])
+    for _ in range(2):  # local optimisation: re-select inliers of the refit, refit
+        m2 = np.abs(p @ n - cc) < tol
+        if m2.sum() < 2 or np.array_equal(m2, mask):
+            break
+        mask = m2
+        n, cc = tls_line(p[mask])
+    # Tukey-biweight IRLS on the consensus set (c = tol): the first-return noise is skewed
+    # (speckle triggers early), so down-weighting the tails moves the line to the edge's mode
+    q = p[mask]
+    for _ in range(RANSAC_IRLS_ITERS):
+        u = (q @ n - cc) / tol
+        w = np.clip(1.0 - u * u, 0.0, None) ** 2
+        if w.sum() <= 1e-9 or np.count_nonzero(w) < 2:
+            break
+        n, cc = tls_line(q, w)
+    mask = np.abs(p @ n - cc) < tol
+    return n, cc, mask
+
+
+def fit_lsq(pts: np.ndarray) -> tuple[np.ndarray, float] | None:
+    """Ordinary least squares of X on Y over all points: ``X = s Y + d0``.
+
+    Returns the line in normal form (n, c): ``n = (1, -s) / sqrt(1 + s^2)``,
+    ``c = d0 / sqrt(1 + s^2)``; None with fewer than 2 points or no spread in Y.
+    """
+    p = np.asarray(pts, dtype=np.float64)
+    if p.shape[0] < 2:
+        return None
+    X, Y = p[:, 0], p[:, 1]
+    ym = Y.mean()
+    dy = Y - ym
+    syy = float(dy @ dy)
+    if syy <= 1e-12:
+        return None
+    s = float(dy @ (X - X.mean())) / syy
+    d0 = float(X.mean()) - s * ym
+    h = math.sqrt(1.0 + s * s)
+    return np.array([1.0 / h, -s / h]), d0 / h
+
+
+def _hough_pass(p: np.ndarray, psis: np.ndarray, rho_lo: float, rho_hi: float, drho: float
+                ) -> tuple[float, float, int]:
+    """One Hough accumulation of points p (N, 2) over angles psis (n_psi,) and rho cells of
+    ``drho`` in [rho_lo, rho_hi); returns the peak cell's (psi, rho centre, votes)."""
+    cs = np.stack([np.cos(psis), -np.sin(psis)]).astype(np.float32)       # (2, n_psi)
+    rho = p.astype(np.float32) @ cs                                          # (N, n_psi)
+    n_rho = max(1, int(math.ceil((rho_hi - rho_lo) / drho)))
+    ir = np.floor((rho - np.float32(rho_lo)) * np.float32(1.0 / drho)).astype(np.int32)
+    valid = (ir >= 0) & (ir < n_rho)
+    flat = (np.arange(psis.size, dtype=np.int32)[None, :] * n_rho + ir)[valid]
+    acc = np.bincount(flat, minlength=psis.size * n_rho)
+    k = int(acc.argmax())
+    ipsi, irho = divmod(k, n_rho)
+    return float(psis[ipsi]), rho_lo + (irho + 0.5) * drho, int(acc[k])
+
+
+def fit_hough(pts: np.ndarray) -> tuple[np.ndarray, float] | None:
+    """Standard (unweighted) Hough transform in (psi, rho), rho = X cos psi - Y sin psi.
+
+    Two passes over the same points: coarse 2 deg x 5 cm over psi in [-85, 85] deg, then
+    fine 0.1 deg x 5 mm over +-2 deg, +-10 cm around the coarse peak. The answer is the
+    centre of the fine peak cell (no refit: a plain Hough line does not weigh the noise).
+    """
+    p = np.asarray(pts, dtype=np.float64)
+    if p.shape[0] < 2:
+        return None
+    r = np.hypot(p[:, 0], p[:, 1])
+    psis = np.radians(np.arange(-HOUGH_PSI_MAX_DEG, HOUGH_PSI_MAX_DEG + 1e-9, HOUGH_COARSE_DEG))
+    psi0, rho0, _ = _hough_pass(p, psis, 0.0, float(r.max()) + HOUGH_COARSE_M, HOUGH_COARSE_M)
+    psis = psi0 + np.radians(np.arange(-HOUGH_FINE_SPAN_DEG, HOUGH_FINE_SPAN_DEG + 1e-9,
+                                       HOUGH_FINE_DEG))
+    psi1, rho1, _ = _hough_pass(p, psis, rho0 - HOUGH_FINE_SPAN_M, rho0 + HOUGH_FINE_SPAN_M,
+                                HOUGH_FINE_M)
+    return np.array([math.cos(psi1), -math.sin(psi1)]), rho1
+
+
+def _wrap(a: float) -> float:
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+# --------------------------------------------------------------------------------------------
+# the detector
+# --------------------------------------------------------------------------------------------
+class WallDetector:
+    """Turns sonar frames into wall fixes (paper II-B-1), with plausibility gates.
+
+    Parameters
+    ----------
+    config : DetectorConfig, optional
+    """
+
+    def __init__(self, config: DetectorConfig | None = None) -> None:
+        self._config = config if config is not None else DetectorConfig()
+        if not isinstance(self._config, DetectorConfig):
+            raise ValueError(f"config: expected a DetectorConfig, got {type(config).__name__}")
+        self._rng = np.random.default_rng(self._config.seed)
+        self._last: WallFix | None = None
+        self._jumps: list[tuple[float, float]] = []
+
+    @property
+    def config(self) -> DetectorConfig:
+        return self._config
+
+    @property
+    def last_accepted(self) -> WallFix | None:
+        return self._last
+
+    def update(self, **changes: Any) -> DetectorConfig:
+        """Change parameters while running: validated and atomic (on error nothing changes).
+
+        Returns the new config.
+        """
+        new = self._config.replace(**changes)
+        if new.seed != self._config.seed:
+            self._rng = np.random.default_rng(new.seed)
+        self._config = new
+        return new
+
+    def reset(self) -> None:
+        """Forget the last accepted fix (the jump gate then accepts the next credible wall)."""
+        self._last = None
+        self._jumps = []
+
+    def detect(self, frame: SonarFrame, predicted: tuple[float, float] | None = None
+               ) -> WallFix:
+        """Detect the wall in one frame.
+
+        Parameters
+        ----------
+        frame : SonarFrame
+            image (n_bins, n_beams) uint8; bearings (n_beams,) rad.
+        predicted : (x, psi) or None
+            Fused estimate at the frame's capture time, m and rad, for the jump gate; if
+            None the last accepted fix is used (no gate before the first one).
+
+        Returns
+        -------
+        WallFix
+            ``accepted`` False with the ``reason`` when there is no credible wall (too few
+            points or inliers, low inlier ratio, wall not in front) or the fix jumps
+            implausibly from the prediction.
+        """
+        t0 = time.perf_counter()
+        cfg = self._config
+        _check_frame(frame)
+        pts = first_returns(frame, cfg)
+        N = pts.shape[0]
+        p64 = pts.astype(np.float64)
+
+        lines: dict[str, tuple[np.ndarray, float] | None] = {}
+        if N >= 2:
+            rs = fit_ransac(p64, cfg.ransac_tol_m, cfg.ransac_iters, self._rng)
+            lines["ransac"] = None if rs is None else (rs[0], rs[1])
+            lines["lsq"] = fit_lsq(p64)
+            lines["hough"] = fit_hough(p64)
+        else:
+            lines = {m: None for m in FITS}
+        poses = {m: (_normal_to_pose(*ln) if ln is not None else (math.nan, math.nan))
+                 for m, ln in lines.items()}
+        method = cfg.fit
+        x, psi = poses[method]
+        line = lines[method]
+        if line is not None:
+            dist = np.abs(p64 @ line[0] - line[1])
+            mask = dist < cfg.ransac_tol_m
+            inl = int(mask.sum())
+            rms = float(np.sqrt(np.mean(dist[mask] ** 2))) if inl else math.nan
+        else:
+            mask = np.zeros(N, bool)
+            inl, rms = 0, math.nan
+        ratio = inl / N if N else 0.0
+        alternatives = {m: poses[m] for m in FITS if m != method}
+
+        reason = self._judge(cfg, N, inl, ratio, x, psi, predicted)
+        accepted = reason == "ok"
+        fix = WallFix(t=float(frame.t), x=x, psi=psi, inliers=inl, inlier_ratio=ratio,
+                      rms_m=rms, points=pts, inlier_mask=mask, method=method,
+                      accepted=accepted, reason=reason, alternatives=alternatives,
+                      compute_ms=(time.perf_counter() - t0) * 1e3)
+        if accepted:
+            self._last = fix
+        return fix
+
+    def _judge(self, cfg: DetectorConfig, N: int, inl: int, ratio: float, x: float,
+               psi: float, predicted: tuple[float, float] | None) -> str:
+        if N < cfg.min_inliers:
+            return f"too few points ({N} < {cfg.min_inliers})"
+        if not (math.isfinite(x) and math.isfinite(psi)):
+            return "no line fit"
+        if inl < cfg.min_inliers:
+            return f"too few inliers ({inl} < {cfg.min_inliers})"
+        if ratio < cfg.min_inlier_ratio:
+            return f"inlier ratio {ratio:.2f} < {cfg.min_inlier_ratio:.2f}"
+        if abs(psi) >= math.radians(85.0):
+            return f"wall not in front (psi {math.degrees(psi):.1f} deg)"
+        ref = predicted
+        if ref is None and self._last is not None:
+            ref = (self._last.x, self._last.psi)
+        if ref is None or not (math.isfinite(ref[0]) and math.isfinite(ref[1])):
+            self._jumps = []
+            return "ok"
+        dx = abs(x - float(ref[0]))
+        dpsi = abs(_wrap(psi - float(ref[1])))
+        lim_psi = math.radians(cfg.max_jump_psi_deg)
+        if dx <= cfg.max_jump_x_m and dpsi <= lim_psi:
+            self._jumps = []
+            return "ok"
+        # implausible jump: accept only if the last few rejected fixes agree with this one
+        if self._jumps:
+            px, ppsi = self._jumps[-1]
+            if abs(x - px) > cfg.max_jump_x_m or abs(_wrap(psi - ppsi)) > lim_psi:
+                self._jumps = []
+        self._jumps.append((x, psi))
+        if cfg.reacquire_frames and len(self._jumps) > cfg.reacquire_frames:
+            self._jumps = []
+            return "ok"
+        if dx > cfg.max_jump_x_m:
+            return f"jump {dx:.2f} m > {cfg.max_jump_x_m:.2f} m"
+        return f"jump {math.degrees(dpsi):.1f} deg > {cfg.max_jump_psi_deg:.1f} deg"

@@ -1,0 +1,393 @@
+"""Sensor fusion between sonar fixes (paper II-B-2): trapezoidal dead reckoning of the wall
+distance ``x`` and the wall-relative yaw ``psi`` from DVL velocity and gyro yaw rate,
+restarted at every accepted sonar fix, aware of the fix's capture time.
+
+Conventions (docs/ARCHITECTURE.md): ``x`` is the *distance* from the sonar to the wall, the
+{I} x axis points into the wall, so the sonar's {I} coordinate is ``-x`` and
+
+    d x / dt = - J1^1(eta2) v1,      d y_I / dt = J1^2(eta2) v1,      d psi / dt = r
+
+with ``J1^k`` the k-th row of eq. 2, ``eta2 = (phi, theta, psi)`` (psi wall-relative) and
+``v1`` the velocity of the *sonar point*: the DVL's body velocity at CO plus
+``omega x r_s`` with ``omega = (0, 0, r)`` (roll and pitch rates are not measured; eq. 6
+treats them as bounded inputs), i.e. ``v1 = (u - l_y r, v + l_x r, w)``.
+
+Timing: every control tick :meth:`WallEstimator.propagate` integrates from the previous
+tick with the trapezoidal rule on the latest sensor values and keeps a short history of
+(tick time, inputs, state). A fix captured at ``fix.t`` and delivered later restarts the
+state at ``fix.t`` (inputs interpolated between the two ticks around it) and re-integrates
+the stored ticks after ``fix.t`` on top of it, so a late fix gives the same estimate as one
+applied at its capture time.
+"""
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+
+from core.messages import AttitudeSample, DepthSample, DvlSample, GyroSample
+
+LEVER_ARM_DEFAULT = (0.35, 0.0, 0.0)
+
+
+@dataclass(frozen=True, slots=True)
+class Estimate:
+    """The fused state at one control tick.
+
+    Attributes
+    ----------
+    t : float
+        Time of the estimate, s.
+    x : float
+        Distance sonar-wall along the wall normal, m (NaN before the first fix).
+    psi : float
+        Wall-relative yaw, rad (0 facing the wall, clockwise positive; NaN before a fix).
+    z : float
+        Depth of CO, m (latest depth sample; NaN if none).
+    ydot : float
+        Velocity of the sonar point along the wall ({I} y), m/s: second row of eq. 2 times v1.
+    u, v, w : float
+        Body velocity of CO over the ground, m/s (DVL, held through short dropouts; 0 after
+        the DVL timeout).
+    r : float
+        Yaw rate, rad/s (gyro).
+    phi, theta : float
+        Roll and pitch, rad (attitude; 0 until the first attitude sample).
+    fix_age_s : float
+        Time since the capture of the last applied sonar fix, s (inf if none).
+    valid : bool
+        True when x and psi can be trusted: a fix has been applied, it is younger than
+        ``max_fix_age_s``, the DVL and gyro are live and the depth is known.
+    status : str
+        "ok", or what makes the estimate invalid.
+    """
+
+    t: float
+    x: float
+    psi: float
+    z: float
+    ydot: float
+    u: float
+    v: float
+    w: float
+    r: float
+    phi: float
+    theta: float
+    fix_age_s: float
+    valid: bool
+    status: str = "ok"
+
+
+def distance_rate(psi: float, phi: float, theta: float, v1: np.ndarray) -> float:
+    """Rate of change of the wall distance, ``dx/dt = -J1^1(eta2) v1`` (paper eq. 2 and the
+    x-dot relation of II-B-2, sign flipped because x here is a distance and {I}'s x axis
+    points into the wall).
+
+    Parameters
+    ----------
+    psi, phi, theta : float
+        Wall-relative yaw, roll, pitch, rad.
+    v1 : ndarray, shape (3,)
+        Body velocity of the sonar point (u, v, w), m/s.
+
+    Returns
+    -------
+    float, m/s
+    """
+    cf, sf = math.cos(phi), math.sin(phi)
+    ct, st = math.cos(theta), math.sin(theta)
+    cp, sp = math.cos(psi), math.sin(psi)
+    return -(cp * ct * v1[0] + (cp * st * sf - sp * cf) * v1[1] + (cp * cf * st + sp * sf) * v1[2])
+
+
+def along_wall_rate(psi: float, phi: float, theta: float, v1: np.ndarray) -> float:
+    """Velocity along the wall, ``ydot = J1^2(eta2) v1`` (second row of paper eq. 2).
+
+    Parameters as :func:`distance_rate`; returns m/s.
+    """
+    cf, sf = math.cos(phi), math.sin(phi)
+    ct, st = math.cos(theta), math.sin(theta)
+    cp, sp = math.cos(psi), math.sin(psi)
+    return sp * ct * v1[0] + (sf * st * sp + cp * cf) * v1[1] + (st * sp * cf - cp * sf) * v1[2]
+
+
+def trapezoid_step(x: float, psi: float, dt: float, r0: float, r1: float,
+                   xdot0: float, xdot1: float) -> tuple[float, float]:
+    """One increment of the paper's fusion sums (II-B-2):
+    ``delta psi_k = (r_k + r_{k-1}) dt / 2``, ``delta x_k = (xdot_k + xdot_{k-1}) dt / 2``.
+
+    Returns the new (x, psi), m and rad.
+    """
+    return x + 0.5 * dt * (xdot0 + xdot1), psi + 0.5 * dt * (r0 + r1)
+
+
+class _Inputs(NamedTuple):
+    v1: tuple[float, float, float]   # sonar-point body velocity, m/s
+    r: float                         # yaw rate, rad/s
+    phi: float
+    theta: float
+
+
+class _Tick(NamedTuple):
+    t: float
+    inp: _Inputs
+    x: float
+    psi: float
+    xdot: float
+
+
+def _lerp_inputs(a: _Inputs, b: _Inputs, f: float) -> _Inputs:
+    v1 = tuple(a.v1[i] + f * (b.v1[i] - a.v1[i]) for i in range(3))
+    return _Inputs(v1, a.r + f * (b.r - a.r), a.phi + f * (b.phi - a.phi),
+                   a.theta + f * (b.theta - a.theta))
+
+
+class WallEstimator:
+    """Fuses sonar fixes with DVL, gyro, attitude and depth (paper II-B-2).
+
+    Parameters
+    ----------
+    lever_arm : (3,) float
+        Sonar position from CO in the body frame, m.
+    dvl_hold_s : float
+        After bottom lock is lost, the last valid DVL velocity is held this long; after that
+        the velocity is taken as zero and the estimate is invalid.
+    gyro_timeout_s : float
+        The estimate is invalid when the last valid gyro sample is older than this.
+    max_fix_age_s : float
+        The estimate is invalid when the last fix was captured longer ago than this.
+    history_s : float
+        How far back ticks are kept for capture-time correction; older fixes are refused.
+    """
+
+    def __init__(self, lever_arm: tuple[float, float, float] = LEVER_ARM_DEFAULT, *,
+                 dvl_hold_s: float = 1.0, gyro_timeout_s: float = 0.5,
+                 max_fix_age_s: float = 5.0, history_s: float = 3.0) -> None:
+        la = np.asarray(lever_arm, dtype=float)
+        if la.shape != (3,) or not np.all(np.isfinite(la)):
+            raise ValueError(f"lever_arm: expected 3 finite numbers (m), got {lever_arm!r}")
+        for name, v in (("dvl_hold_s", dvl_hold_s), ("gyro_timeout_s", gyro_timeout_s),
+                        ("max_fix_age_s", max_fix_age_s), ("history_s", history_s)):
+            if not (isinstance(v, (int, float)) and v > 0 and math.isfinite(v)):
+                raise ValueError(f"{name}: {v!r} must be a positive number of seconds")
+        self.lever_arm = (float(la[0]), float(la[1]), float(la[2]))
+        self.dvl_hold_s = float(dvl_hold_s)
+        self.gyro_timeout_s = float(gyro_timeout_s)
+        self.max_fix_age_s = float(max_fix_age_s)
+        self.history_s = float(history_s)
+        self._dvl: DvlSample | None = None       # last valid DVL sample
+        self._dvl_lost_t: float | None = None    # time of the first invalid sample after it
+        self._gyro: GyroSample | None = None
+        self._att: AttitudeSample | None = None
+        self._depth: DepthSample | None = None
+        self._ticks: deque[_Tick] = deque()
+        self._fix_t = -math.inf
+        self.fixes_applied = 0
+        self.fixes_refused = 0
+        self.last_refusal = ""
+
+    # ---------------------------------------------------------------------- intake
+    def on_dvl(self, s: DvlSample) -> None:
+        """Latest-value intake of a DVL sample (an invalid one starts the hold timer)."""
+        if s.valid and math.isfinite(s.u) and math.isfinite(s.v) and math.isfinite(s.w):
+            self._dvl = s
+            self._dvl_lost_t = None
+        elif self._dvl_lost_t is None:
+            self._dvl_lost_t = float(s.t)
+
+    def on_gyro(self, s: GyroSample) -> None:
+        """Latest-value intake of the yaw rate (invalid samples are ignored)."""
+        if s.valid and math.isfinite(s.r):
+            self._gyro = s
+
+    def on_attitude(self, s: AttitudeSample) -> None:
+        """Latest-value intake of roll and pitch (the absolute yaw is not used)."""
+        if math.isfinite(s.phi) and math.isfinite(s.theta):
+            self._att = s
+
+    def on_depth(self, s: DepthSample) -> None:
+        """Latest-value intake of the depth of CO."""
+        if math.isfinite(s.z):
+            self._depth = s
+
+    # ---------------------------------------------------------------------- inputs
+    def _dvl_velocity(self, t: float) -> tuple[tuple[float, float, float], bool, str]:
+        d = self._dvl
+        if d is None:
+            return (0.0, 0.0, 0.0), False, "no DVL velocity yet"
+        if self._dvl_lost_t is not None:
+            lost_for = t - self._dvl_lost_t
+            held_for = t - d.t
+            if held_for > self.dvl_hold_s:
+                return (0.0, 0.0, 0.0), False, f"DVL bottom lock lost {lost_for:.1f} s"
+        elif t - d.t > self.dvl_hold_s:
+            return (0.0, 0.0, 0.0), False, f"DVL stale {t - d.t:.1f} s"
+        return (d.u, d.v, d.w), True, "ok"
+
+    def _inputs(self, t: float) -> tuple[_Inputs, tuple[float, float, float], str]:
+        (u, v, w), dvl_ok, why = self._dvl_velocity(t)
+        g = self._gyro
+        gyro_ok = g is not None and t - g.t <= self.gyro_timeout_s
+        r = g.r if gyro_ok else 0.0
+        if not gyro_ok and why == "ok":
+            why = "no gyro yet" if g is None else f"gyro stale {t - g.t:.1f} s"
+        phi, theta = (self._att.phi, self._att.theta) if self._att is not None else (0.0, 0.0)
+        lx, ly, _ = self.lever_arm
+        v1 = (u - ly * r, v + lx * r, w)  # v_CO + (0, 0, r) x r_s
+        return _Inputs(v1, r, phi, theta), (u, v, w), why
+
+    # ---------------------------------------------------------------------- propagation
+    def _step(self, prev: _Tick, t: float, inp: _Inputs) -> _Tick:
+        dt = t - prev.t
+        psi1 = prev.psi + 0.5 * dt * (prev.inp.r + inp.r)
+        xdot1 = distance_rate(psi1, inp.phi, inp.theta, np.asarray(inp.v1))
+        x1, psi1 = trapezoid_step(prev.x, prev.psi, dt, prev.inp.r, inp.r, prev.xdot, xdot1)
+        return _Tick(t, inp, x1, psi1, xdot1)
+
+    def propagate(self, t: float) -> Estimate:
+        """Advance the estimate to control time ``t`` (trapezoidal rule, paper II-B-2).
+
+        Parameters
+        ----------
+        t : float
+            Current time, s; must not go backwards.
+
+        Returns
+        -------
+        Estimate
+        """
+        t = float(t)
+        if self._ticks and t < self._ticks[-1].t:
+            raise ValueError(f"propagate: t = {t:.6f} s is before the last tick "
+                             f"{self._ticks[-1].t:.6f} s")
+        inp, uvw, why = self._inputs(t)
+        if self._ticks and t == self._ticks[-1].t:
+            # same instant again (or a fix was just applied at t): keep the state, refresh
+            # the inputs
+            last = self._ticks.pop()
+            xdot = (distance_rate(last.psi, inp.phi, inp.theta, np.asarray(inp.v1))
+                    if math.isfinite(last.x) else 0.0)
+            tick = _Tick(t, inp, last.x, last.psi, xdot)
+        elif self._ticks and math.isfinite(self._ticks[-1].x):
+            tick = self._step(self._ticks[-1], t, inp)
+        else:
+            tick = _Tick(t, inp, math.nan, math.nan, 0.0)
+        self._ticks.append(tick)
+        self._trim(t)
+        return self._estimate(tick, uvw, why)
+
+    def _trim(self, t: float) -> None:
+        while len(self._ticks) > 2 and self._ticks[1].t < t - self.history_s:
+            self._ticks.popleft()
+
+    def _estimate(self, tick: _Tick, uvw: tuple[float, float, float], why: str) -> Estimate:
+        t = tick.t
+        age = t - self._fix_t
+        z = self._depth.z if self._depth is not None else math.nan
+        status = why
+        if status == "ok":
+            if not math.isfinite(tick.x):
+                status = "no sonar fix yet"
+            elif age > self.max_fix_age_s:
+                status = f"last fix {age:.1f} s old"
+            elif not math.isfinite(z):
+                status = "no depth yet"
+        inp = tick.inp
+        ydot = (along_wall_rate(tick.psi, inp.phi, inp.theta, np.asarray(inp.v1))
+                if math.isfinite(tick.psi) else math.nan)
+        return Estimate(t=t, x=tick.x, psi=tick.psi, z=z, ydot=ydot, u=uvw[0], v=uvw[1],
+                        w=uvw[2], r=inp.r, phi=inp.phi, theta=inp.theta, fix_age_s=age,
+                        valid=status == "ok", status=status)
+
+    # ---------------------------------------------------------------------- fixes
+    def on_fix(self, fix) -> bool:
+        """Restart the dead reckoning from an accepted sonar fix at its capture time.
+
+        The state at ``fix.t`` becomes (fix.x, fix.psi); the ticks stored after ``fix.t``
+        are re-integrated on top of it with their own inputs (paper II-B-2 sums restarted at
+        ``t_s^i`` = capture time, not arrival time).
+
+        Parameters
+        ----------
+        fix : core.detect.WallFix
+            Only ``accepted`` fixes with finite x, psi are used.
+
+        Returns
+        -------
+        bool
+            True when the fix was applied; False when it was not accepted, older than the
+            last applied fix, or older than the kept history (``last_refusal`` says which).
+        """
+        if not getattr(fix, "accepted", False):
+            return False
+        x, psi, tc = float(fix.x), float(fix.psi), float(fix.t)
+        if not (math.isfinite(x) and math.isfinite(psi) and math.isfinite(tc)):
+            return self._refuse(f"fix with non-finite x/psi/t ({x}, {psi}, {tc})")
+        if tc <= self._fix_t:
+            return self._refuse(f"fix captured at {tc:.3f} s is not newer than the last "
+                                f"applied one ({self._fix_t:.3f} s)")
+        ticks = self._ticks
+        if not ticks or tc >= ticks[-1].t:
+            inp, _, _ = self._inputs(tc)
+            if ticks and tc == ticks[-1].t:
+                inp = ticks[-1].inp
+                ticks.pop()
+            xdot = distance_rate(psi, inp.phi, inp.theta, np.asarray(inp.v1))
+            ticks.append(_Tick(tc, inp, x, psi, xdot))
+        else:
+            if tc < ticks[0].t:
+                return self._refuse(f"fix captured at {tc:.3f} s is older than the kept "
+                                    f"history (from {ticks[0].t:.3f} s)")
+            lst = list(ticks)
+            k = next(i for i, tk in enumerate(lst) if tk.t >= tc)  # first tick at/after tc
+            if lst[k].t == tc:
+                inp = lst[k].inp
+                later = lst[k + 1:]
+            else:
+                a, b = lst[k - 1], lst[k]
+                inp = _lerp_inputs(a.inp, b.inp, (tc - a.t) / (b.t - a.t))
+                later = lst[k:]
+            xdot = distance_rate(psi, inp.phi, inp.theta, np.asarray(inp.v1))
+            new = lst[:k] + [_Tick(tc, inp, x, psi, xdot)]
+            for tk in later:
+                new.append(self._step(new[-1], tk.t, tk.inp))
+            self._ticks = deque(new)
+        self._fix_t = tc
+        self.fixes_applied += 1
+        return True
+
+    def _refuse(self, why: str) -> bool:
+        self.fixes_refused += 1
+        self.last_refusal = why
+        return False
+
+    # ---------------------------------------------------------------------- queries
+    def predicted_at(self, t: float) -> tuple[float, float]:
+        """Fused (x, psi) at time ``t`` (m, rad), e.g. a sonar frame's capture time, for the
+        detector's jump gate: interpolated in the tick history, extrapolated with the last
+        rates beyond the last tick; (nan, nan) before the first fix.
+        """
+        t = float(t)
+        ticks = self._ticks
+        if not ticks or not math.isfinite(ticks[-1].x):
+            return math.nan, math.nan
+        last = ticks[-1]
+        if t >= last.t:
+            dt = t - last.t
+            return last.x + dt * last.xdot, last.psi + dt * last.inp.r
+        if t <= ticks[0].t:
+            return ticks[0].x, ticks[0].psi
+        lst = list(ticks)
+        k = next(i for i, tk in enumerate(lst) if tk.t >= t)
+        a, b = lst[k - 1], lst[k]
+        if not (math.isfinite(a.x) and math.isfinite(b.x)):
+            return (b.x, b.psi) if math.isfinite(b.x) else (math.nan, math.nan)
+        f = (t - a.t) / (b.t - a.t)
+        return a.x + f * (b.x - a.x), a.psi + f * (b.psi - a.psi)
+
+    def fix_age(self, t: float) -> float:
+        """Time since the capture of the last applied fix, s (inf if none)."""
+        return float(t) - self._fix_t

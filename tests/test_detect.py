@@ -1,0 +1,345 @@
+"""Wall detection (core.detect, paper II-B-1) on frames rendered by sim.sonar and on a real
+Oculus ping from shared/data."""
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+import pytest
+
+from core.detect import DetectorConfig, WallDetector, WallFix, first_returns, fit_ransac
+from core.messages import SonarFrame
+from sim.sonar import SonarConfig, SonarRenderer
+from sim.world import Wall, World
+
+# a deep, open basin: one infinite wall facing north; the floor and the surface are far
+# enough that they are not the first return for the ranges used here
+WORLD = World(walls=(Wall((0.0, 0.0), 0.0),), floor_depth=30.0)
+SONAR = SonarConfig(range_max=16.0)          # 1020 bins of 1.54 cm over 0.3-16 m, 256 beams
+POSES = [(x, p) for x in (1.0, 2.5, 5.0, 7.5, 10.0) for p in (-40.0, -20.0, 0.0, 20.0, 40.0)]
+
+
+def render(x: float, psi_deg: float, seed: int, t: float = 0.0,
+           config: SonarConfig = SONAR) -> SonarFrame:
+    """A frame of the wall seen from distance x (m) at wall-relative yaw psi_deg."""
+    r = SonarRenderer(config, np.random.default_rng(seed))
+    eta = np.array([-x, 0.0, 3.0, 0.0, 0.0, math.radians(psi_deg)])
+    return r.render(t, eta, WORLD)
+
+
+def with_clutter(frame: SonarFrame, points: np.ndarray, fraction: float, seed: int) -> SonarFrame:
+    """Paint a bright blob (5 bins x 3 beams, like a small fish) in front of the wall on a
+    ``fraction`` of the beams that had a return, so that about that fraction of the returns
+    becomes clutter."""
+    rng = np.random.default_rng(seed)
+    b = np.arctan2(points[:, 1], points[:, 0])
+    r = np.hypot(points[:, 0], points[:, 1])
+    beams = np.clip(np.searchsorted(frame.bearings, b - 1e-6), 0, frame.n_beams - 1)
+    img = frame.image.copy()
+    for i in rng.choice(len(points), int(round(fraction * len(points) / 3)), replace=False):
+        rr = rng.uniform(0.7, max(0.75, r[i] - 0.15))
+        k = int((rr - frame.range_start) / frame.bin_m)
+        img[k:k + 5, max(0, beams[i] - 1):beams[i] + 2] = 255
+    return SonarFrame(t=frame.t, image=img, bearings=frame.bearings,
+                      range_start=frame.range_start, bin_m=frame.bin_m, truth=frame.truth)
+
+
+def wall_error(frame: SonarFrame, x: float, psi: float) -> float:
+    """RMS distance (m) from the true wall, where the fan sees it, to the fitted line."""
+    tx, tp = frame.truth.x, frame.truth.psi
+    c = np.cos(frame.bearings + tp)
+    ok = c > 0.2
+    r = tx / c[ok]
+    b = frame.bearings[ok][r < frame.range_max]
+    r = r[r < frame.range_max]
+    d = r * np.cos(b) * math.cos(psi) - r * np.sin(b) * math.sin(psi) - x
+    return float(np.sqrt(np.mean(d ** 2)))
+
+
+@pytest.fixture(scope="module")
+def frames() -> list[SonarFrame]:
+    return [render(x, p, seed=50 + i) for i, (x, p) in enumerate(POSES)]
+
+
+# ------------------------------------------------------------------------------ accuracy
+def test_ransac_fix_within_3cm_and_1deg_rms_over_25_rendered_poses(frames):
+    det = WallDetector()
+    ex, ep = [], []
+    for f in frames:
+        det.reset()
+        fix = det.detect(f)
+        assert fix.accepted, (f.truth, fix.reason)
+        assert fix.method == "ransac"
+        ex.append(fix.x - f.truth.x)
+        ep.append(math.degrees(fix.psi - f.truth.psi))
+    rms_x, rms_psi = float(np.sqrt(np.mean(np.square(ex)))), float(np.sqrt(np.mean(np.square(ep))))
+    # measured: 2.3 cm and 0.12 deg RMS. The leading edge reads 1.5-3 cm short, growing with
+    # range and obliquity: the renderer's beam overlap and the 7x7 smoothing across beams
+    # mix in the neighbouring beams' nearer wall echo (a real sonar's beams overlap too)
+    assert rms_x < 0.03, f"RMS distance error {rms_x * 100:.2f} cm"
+    assert rms_psi < 1.0, f"RMS angle error {rms_psi:.3f} deg"
+    assert max(ex) < 0.0 and min(ex) > -0.04       # short, never long: an early edge
+
+
+def test_psi_sign_is_clockwise_positive_like_wall_relative_yaw():
+    f = render(4.0, 25.0, seed=3)
+    assert f.truth.psi == pytest.approx(math.radians(25.0))  # sim.world.Wall.relative_yaw
+    fix = WallDetector().detect(f)
+    assert fix.psi_deg == pytest.approx(25.0, abs=0.5)
+    # the wall's near side is to port: points at negative Y (port) are nearer
+    p = fix.points[fix.inlier_mask]
+    assert np.corrcoef(p[:, 1], np.hypot(p[:, 0], p[:, 1]))[0, 1] > 0.5
+
+
+def test_ransac_beats_lsq_and_hough_when_a_fifth_of_returns_are_clutter(frames):
+    det = WallDetector()
+    err = {"ransac": [], "lsq": [], "hough": []}
+    ex, ep, injected, hough_dpsi = [], [], [], []
+    for i, f in enumerate(frames):
+        det.reset()
+        clean = det.detect(f)
+        fc = with_clutter(f, clean.points.astype(float), 0.2, seed=i)
+        det.reset()
+        fix = det.detect(fc)
+        assert fix.accepted, fix.reason
+        tp, tx = f.truth.psi, f.truth.x
+
+        def off(pts):  # returns more than 10 cm in front of / behind the true wall
+            p = pts.astype(float)
+            return np.abs(p[:, 0] * math.cos(tp) - p[:, 1] * math.sin(tp) - tx) > 0.1
+        injected.append(off(fix.points).mean() - off(clean.points).mean())
+        err["ransac"].append(wall_error(f, fix.x, fix.psi))
+        for m, (x, psi) in fix.alternatives.items():
+            err[m].append(wall_error(f, x, psi))
+        ex.append(fix.x - tx)
+        ep.append(math.degrees(fix.psi - tp))
+        hough_dpsi.append(fix.alternatives["hough"][1] - tp)
+    assert 0.12 < float(np.mean(injected)) < 0.35, f"clutter fraction {np.mean(injected):.2f}"
+    rms = {m: float(np.sqrt(np.mean(np.square(v)))) for m, v in err.items()}
+    # measured: RMS distance from the true wall (where the fan sees it) to the fitted line:
+    # ransac 2.7 cm, hough 3.3 cm, lsq 1.0 m. Hough's distance alone is better (1.4 cm vs
+    # 2.3 cm: its 5 mm peak cell picks the mode of the early-biased edge points) but its angle
+    # is worse (0.30 vs 0.12 deg RMS), which over a wall seen 10-20 m wide dominates.
+    assert rms["ransac"] < rms["hough"], rms
+    assert rms["ransac"] < 0.1 * rms["lsq"], rms
+    psi_rms = {m: float(np.sqrt(np.mean(np.square(v)))) for m, v in
+               (("ransac", ep), ("hough", [math.degrees(a) for a in hough_dpsi]))}
+    assert psi_rms["ransac"] < psi_rms["hough"], psi_rms
+    assert float(np.sqrt(np.mean(np.square(ex)))) < 0.03
+    assert psi_rms["ransac"] < 1.0
+
+
+def test_each_fit_can_drive_and_the_other_two_are_alternatives():
+    f = render(3.0, 10.0, seed=5)
+    for method in ("ransac", "lsq", "hough"):
+        fix = WallDetector(DetectorConfig(fit=method)).detect(f)
+        assert fix.method == method
+        assert set(fix.alternatives) == {"ransac", "lsq", "hough"} - {method}
+        assert fix.x == pytest.approx(3.0, abs=0.05)
+
+
+# ------------------------------------------------------------------------------ real data
+def test_real_oculus_ping_wall_at_leading_edge_of_bright_band(shared):
+    from core.protocols.oculus import decode_simple_ping, to_sonar_frame
+
+    raw = (shared / "data" / "sonar" / "one_ping_8bit.raw").read_bytes()
+    frame = to_sonar_frame(decode_simple_ping(raw), t=12.5)
+    assert frame.image.shape == (703, 256)
+    fix = WallDetector().detect(frame)
+    assert fix.accepted, fix.reason
+    assert fix.t == 12.5
+    assert 0.6 <= fix.x <= 1.0, fix.x                 # measured 0.736 m
+    assert abs(fix.psi_deg) < 10.0                    # the band spans the beams squarely
+    assert fix.inlier_ratio > 0.6                     # measured ~0.8 (about 205 of 256)
+    r = np.hypot(fix.points[:, 0], fix.points[:, 1])
+    assert 0.6 <= float(np.median(r)) <= 1.0
+    # the leading edge, not the peak: the mean intensity of the bins just before the edge
+    # is well below that of the band itself
+    k = int(round(fix.x / frame.bin_m))
+    assert frame.image[k - 30:k - 10].mean() < 0.5 * frame.image[k + 20:k + 60].mean()
+
+
+# ------------------------------------------------------------------------------ rejections
+def test_fix_rejected_when_wall_jumps_1m():
+    det = WallDetector()
+    first = det.detect(render(2.5, 0.0, seed=1, t=0.0))
+    assert first.accepted and first.reason == "ok"
+    jumped = det.detect(render(3.5, 0.0, seed=2, t=0.5), predicted=(first.x, first.psi))
+    assert not jumped.accepted
+    assert jumped.reason.startswith("jump 1.0") and jumped.reason.endswith("m > 0.50 m"), jumped.reason
+    assert jumped.x == pytest.approx(3.5, abs=0.05)   # the fit itself is fine, only implausible
+    # without a prediction the last accepted fix is the reference
+    again = det.detect(render(3.5, 0.0, seed=3, t=1.0))
+    assert not again.accepted and again.reason.startswith("jump")
+    assert det.last_accepted is first
+
+
+def test_fix_rejected_when_angle_jumps_20deg():
+    det = WallDetector()
+    fix = det.detect(render(3.0, 20.0, seed=4), predicted=(3.0, 0.0))
+    assert not fix.accepted
+    assert fix.reason.startswith("jump 2") and fix.reason.endswith("deg > 15.0 deg"), fix.reason
+
+
+def test_wall_reacquired_after_three_consistent_jumps():
+    det = WallDetector()                      # reacquire_frames = 3
+    assert det.detect(render(2.5, 0.0, seed=1)).accepted
+    reasons = [det.detect(render(3.5, 0.0, seed=10 + k), predicted=(2.5, 0.0)).reason
+               for k in range(4)]
+    assert [r.startswith("jump") for r in reasons] == [True, True, True, False]
+    assert reasons[3] == "ok"
+
+
+def test_too_few_points_when_no_wall_in_range():
+    far = World(walls=(Wall((0.0, 0.0), 0.0),), floor_depth=30.0)
+    r = SonarRenderer(SONAR, np.random.default_rng(0))
+    frame = r.render(0.0, np.array([-40.0, 0.0, 3.0, 0.0, 0.0, 0.0]), far)  # wall at 40 m
+    fix = WallDetector().detect(frame)
+    assert not fix.accepted
+    n = len(fix.points)
+    assert n < 20 and fix.reason == f"too few points ({n} < 20)"
+
+
+def test_too_few_inliers_when_returns_are_scattered():
+    rng = np.random.default_rng(7)
+    img = np.full((800, 256), 40, np.uint8)
+    for j in range(0, 256, 4):                 # 64 beams, each a return at a random range
+        k = int(rng.integers(100, 780))
+        img[k:k + 8, j] = 250
+    frame = SonarFrame(t=0.0, image=img, bearings=np.radians(np.linspace(-60, 60, 256)),
+                       range_start=0.3, bin_m=0.01)
+    fix = WallDetector(DetectorConfig(smooth_px=0)).detect(frame)
+    assert len(fix.points) == 64
+    assert not fix.accepted
+    assert fix.reason.startswith("too few inliers (") and fix.reason.endswith(" < 20)"), fix.reason
+
+
+def test_ring_down_past_the_gate_is_not_taken_for_the_wall():
+    # a beam that is bright from the gate outwards (ring-down running past min_range_m) must
+    # report the wall behind it, not the gate
+    img = np.full((600, 64), 40, np.uint8)
+    img[:40, :] = 200                          # ring-down to 0.3 + 0.4 m, past the 0.6 m gate
+    img[300:310, :] = 220                      # wall at 3.3 m
+    frame = SonarFrame(t=0.0, image=img, bearings=np.radians(np.linspace(-5, 5, 64)),
+                       range_start=0.3, bin_m=0.01)
+    pts = first_returns(frame, DetectorConfig())
+    r = np.hypot(pts[:, 0], pts[:, 1])
+    assert len(r) == 64
+    assert np.all(np.abs(r - 3.3) < 0.04), r.min()
+
+
+# ------------------------------------------------------------------------------ internals
+def test_chunked_first_return_search_equals_smoothing_the_whole_frame():
+    f = render(6.0, -35.0, seed=9)            # many beams with no return: a full-range search
+    cfg = DetectorConfig()
+    pts = first_returns(f, cfg)
+    k0 = int(math.ceil((cfg.min_range_m - f.range_start) / f.bin_m - 0.5))
+    sm = cv2.GaussianBlur(f.image[k0:], (7, 7), 0, borderType=cv2.BORDER_REPLICATE)
+    mask = sm > int(cfg.threshold)
+    ref = []
+    for j in range(f.n_beams):
+        col = mask[:, j]
+        start = 0
+        if col[0]:                            # leading run from the gate is skipped
+            below = np.flatnonzero(~col)
+            if below.size == 0:
+                continue
+            start = below[0]
+        hit = np.flatnonzero(col[start:])
+        if hit.size:
+            k = start + hit[0]
+            i0, i1 = float(sm[k - 1, j]), float(sm[k, j])
+            frac = min(1.0, max(0.0, (cfg.threshold - i0) / (i1 - i0)))
+            rr = f.range_start + (k0 + k - 0.5 + frac) * f.bin_m
+            ref.append((rr * math.cos(f.bearings[j]), rr * math.sin(f.bearings[j])))
+    ref = np.array(ref, np.float32)
+    assert 30 < len(ref) < f.n_beams
+    np.testing.assert_allclose(pts, ref, atol=1e-5)
+
+
+def test_ransac_finds_line_among_half_outliers_and_refits_by_tls():
+    rng = np.random.default_rng(0)
+    y = np.linspace(-3, 3, 100)
+    psi, x = math.radians(12.0), 4.0
+    X = y * math.tan(psi) + x / math.cos(psi) + rng.normal(0, 0.005, y.size)
+    pts = np.column_stack([X, y])
+    out = rng.uniform([0.5, -3], [8, 3], (100, 2))
+    res = fit_ransac(np.vstack([pts, out]), 0.05, 200, np.random.default_rng(1))
+    n, c, mask = res
+    assert mask[:100].sum() >= 98 and mask[100:].sum() < 10
+    if c < 0:
+        n, c = -n, -c
+    assert c == pytest.approx(x, abs=0.003)
+    assert math.degrees(math.atan2(-n[1], n[0])) == pytest.approx(12.0, abs=0.1)
+
+
+def test_beam_limit_and_max_range_restrict_points():
+    f = render(3.0, 0.0, seed=11)
+    fix = WallDetector(DetectorConfig(beam_limit_deg=30.0)).detect(f)
+    b = np.degrees(np.arctan2(fix.points[:, 1], fix.points[:, 0]))
+    assert b.min() >= -30.01 and b.max() <= 30.01 and len(b) > 100
+    fix = WallDetector(DetectorConfig(max_range_m=2.5)).detect(f)   # wall is at 3 m
+    assert not fix.accepted and fix.reason.startswith("too few points")
+
+
+def test_fix_fields_shapes_and_timing():
+    f = render(2.0, 5.0, seed=12, t=7.25)
+    fix = WallDetector().detect(f)
+    assert isinstance(fix, WallFix) and fix.t == 7.25
+    assert fix.points.dtype == np.float32 and fix.points.shape[1] == 2
+    assert fix.inlier_mask.dtype == bool and fix.inlier_mask.shape == (len(fix.points),)
+    assert fix.inliers == int(fix.inlier_mask.sum())
+    assert fix.inlier_ratio == pytest.approx(fix.inliers / len(fix.points))
+    assert 0.0 < fix.rms_m < 0.05 and fix.compute_ms > 0.0
+
+
+# ------------------------------------------------------------------------------ config
+def test_config_abc_threshold_rejected_and_config_unchanged():
+    det = WallDetector()
+    before = det.config
+    with pytest.raises(ValueError, match=r"threshold: 'abc' is not a number"):
+        det.update(threshold="abc")
+    assert det.config is before and det.config.threshold == 105.0
+
+
+def test_config_update_is_atomic_when_one_of_several_changes_is_bad():
+    det = WallDetector()
+    with pytest.raises(ValueError, match=r"smooth_px: 4 is not allowed"):
+        det.update(threshold=120, smooth_px=4)
+    assert det.config.threshold == 105.0 and det.config.smooth_px == 7
+    new = det.update(threshold="120", ransac_iters=50.0)
+    assert new is det.config and det.config.threshold == 120.0 and det.config.ransac_iters == 50
+
+
+@pytest.mark.parametrize("key, value, message", [
+    ("threshold", 300, r"threshold: 300 is out of range, allowed \[0, 255\]"),
+    ("min_range_m", -1, r"min_range_m: -1 is out of range, allowed \[0, 100\] m"),
+    ("max_range_m", 0.2, r"max_range_m: 0.2 is out of range, allowed \(0.6, 1000\] m"),
+    ("beam_limit_deg", 0, r"beam_limit_deg: 0 is out of range, allowed \(0, 90\] deg"),
+    ("ransac_tol_m", 0, r"ransac_tol_m: 0 is out of range"),
+    ("ransac_iters", 2.5, r"ransac_iters: 2.5 is not an integer"),
+    ("min_inliers", 1, r"min_inliers: 1 is out of range, allowed \[2, 100000\]"),
+    ("min_inlier_ratio", 1.5, r"min_inlier_ratio: 1.5 is out of range, allowed \[0, 1\]"),
+    ("fit", "median", r"fit: 'median' is not one of \('ransac', 'lsq', 'hough'\)"),
+    ("smooth_mode", "3d", r"smooth_mode: '3d' is not one of"),
+    ("max_jump_psi_deg", 200, r"max_jump_psi_deg: 200 is out of range"),
+    ("threshold", True, r"threshold: True is not a number"),
+    ("nonsense", 1, r"unknown detector key\(s\) \['nonsense'\]"),
+])
+def test_config_bad_value_names_field_and_range(key, value, message):
+    cfg = DetectorConfig()
+    with pytest.raises(ValueError, match=message):
+        cfg.replace(**{key: value})
+
+
+def test_bad_frame_rejected_with_named_field():
+    det = WallDetector()
+    good = np.zeros((100, 16), np.uint8)
+    b = np.linspace(-0.5, 0.5, 16)
+    with pytest.raises(ValueError, match="frame.image: expected dtype uint8"):
+        det.detect(SonarFrame(0.0, good.astype(np.float32), b, 0.3, 0.01))
+    with pytest.raises(ValueError, match=r"frame.bearings: expected shape \(16,\)"):
+        det.detect(SonarFrame(0.0, good, b[:10], 0.3, 0.01))
+    with pytest.raises(ValueError, match="frame.bin_m"):
+        det.detect(SonarFrame(0.0, good, b, 0.3, 0.0))

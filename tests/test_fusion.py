@@ -1,0 +1,215 @@
+"""Sensor fusion (core.fusion, paper II-B-2) against closed-form kinematics."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from core.detect import WallFix
+from core.fusion import Estimate, WallEstimator, along_wall_rate, distance_rate
+from core.messages import AttitudeSample, DepthSample, DvlSample, GyroSample
+
+L = 0.35  # lever arm, m
+DT = 0.02
+
+
+def fix(t: float, x: float, psi: float, accepted: bool = True) -> WallFix:
+    n = np.zeros((0, 2), np.float32)
+    return WallFix(t=t, x=x, psi=psi, inliers=100, inlier_ratio=0.9, rms_m=0.01, points=n,
+                   inlier_mask=np.zeros(0, bool), method="ransac", accepted=accepted,
+                   reason="ok" if accepted else "jump 1.00 m > 0.50 m")
+
+
+def feed(est: WallEstimator, t: float, u: float, v: float, r: float, w: float = 0.0,
+         phi: float = 0.0, theta: float = 0.0, z: float = 1.0) -> None:
+    est.on_dvl(DvlSample(t, u, v, w))
+    est.on_gyro(GyroSample(t, r))
+    est.on_attitude(AttitudeSample(t, phi, theta, 0.0))
+    est.on_depth(DepthSample(t, z))
+
+
+def closed_form(t: float, x0: float, psi0: float, u: float, v_s: float, r: float):
+    """Constant r and body velocity (u, v_s) of the sonar point, level vehicle:
+    psi = psi0 + r t,  dx/dt = -(u cos psi - v_s sin psi)
+    =>  x = x0 - [u (sin psi - sin psi0) + v_s (cos psi - cos psi0)] / r
+        ydot = u sin psi + v_s cos psi."""
+    psi = psi0 + r * t
+    x = x0 - (u * (math.sin(psi) - math.sin(psi0)) + v_s * (math.cos(psi) - math.cos(psi0))) / r
+    return x, psi, u * math.sin(psi) + v_s * math.cos(psi)
+
+
+def test_psi_exact_and_distance_within_1e5_m_of_closed_form_over_10s_of_turning():
+    u, v_co, r = 0.30, 0.10, 0.05          # m/s, m/s (at CO), rad/s
+    v_s = v_co + L * r                     # sonar-point sway: v + (0, 0, r) x (L, 0, 0)
+    x0, psi0 = 3.0, math.radians(-10.0)
+    est = WallEstimator(max_fix_age_s=20.0)
+    feed(est, 0.0, u, v_co, r)
+    est.propagate(0.0)
+    assert est.on_fix(fix(0.0, x0, psi0))
+    worst_x = worst_psi = worst_ydot = 0.0
+    for k in range(1, 501):
+        t = k * DT
+        feed(est, t, u, v_co, r)
+        e = est.propagate(t)
+        x, psi, ydot = closed_form(t, x0, psi0, u, v_s, r)
+        worst_x = max(worst_x, abs(e.x - x))
+        worst_psi = max(worst_psi, abs(e.psi - psi))
+        worst_ydot = max(worst_ydot, abs(e.ydot - ydot))
+    assert e.valid and e.status == "ok"
+    assert worst_psi < 1e-12                # trapezoid of a constant rate is exact
+    assert worst_x < 1e-5                   # measured 1.8e-7 m: O(dt^2) trapezoid error
+    assert worst_ydot < 1e-12
+    # the vehicle really moved: 10 s at 0.3 m/s while turning 29 degrees
+    assert abs(e.x - x0) > 2.0 and e.psi == pytest.approx(psi0 + 0.5)
+
+
+def test_lever_arm_turns_yaw_rate_into_sway_of_the_sonar():
+    est = WallEstimator()
+    feed(est, 0.0, 0.0, 0.0, 0.2)
+    est.propagate(0.0)
+    est.on_fix(fix(0.0, 2.0, 0.0))
+    feed(est, DT, 0.0, 0.0, 0.2)
+    e = est.propagate(DT)
+    assert e.ydot == pytest.approx(L * 0.2 * math.cos(e.psi), rel=1e-12)
+    assert e.u == 0.0 and e.v == 0.0 and e.r == 0.2   # velocities reported at CO
+
+
+def test_distance_rate_is_minus_first_row_of_J1_with_roll_and_pitch():
+    phi, theta, psi = 0.1, -0.2, 0.3
+    v1 = np.array([0.4, -0.1, 0.2])
+    cf, sf, ct, st, cp, sp = (math.cos(phi), math.sin(phi), math.cos(theta), math.sin(theta),
+                              math.cos(psi), math.sin(psi))
+    J1 = np.array([[cp * ct, cp * st * sf - sp * cf, cp * cf * st + sp * sf],
+                   [sp * ct, sf * st * sp + cp * cf, st * sp * cf - cp * sf],
+                   [-st, ct * sf, ct * cf]])          # eq. 2
+    assert distance_rate(psi, phi, theta, v1) == pytest.approx(-(J1 @ v1)[0], abs=1e-15)
+    assert along_wall_rate(psi, phi, theta, v1) == pytest.approx((J1 @ v1)[1], abs=1e-15)
+    # facing the wall and moving forward closes the distance
+    assert distance_rate(0.0, 0.0, 0.0, np.array([0.5, 0.0, 0.0])) == -0.5
+
+
+def _run(apply_at: float, capture: float, fix_t: float | None = None, t_end: float = 3.0):
+    """Time-varying motion; a fix captured at ``capture`` is handed over at ``apply_at``."""
+    est = WallEstimator()
+    out = {}
+    n = int(round(t_end / DT))
+    applied = False
+    for k in range(n + 1):
+        t = k * DT
+        feed(est, t, 0.3 + 0.1 * math.sin(t), 0.05 * math.cos(2 * t), 0.1 * math.sin(1.5 * t),
+             w=0.02, phi=0.03 * math.sin(t), theta=-0.02)
+        if k == 0:
+            est.propagate(t)
+            est.on_fix(fix(0.0, 4.0, 0.1))
+        if not applied and t >= apply_at - 1e-12:
+            assert est.on_fix(fix(capture if fix_t is None else fix_t, 3.5, -0.05))
+            applied = True
+        out[k] = est.propagate(t)
+    return out
+
+
+def test_fix_applied_0p3s_late_gives_same_estimate_as_applied_at_capture():
+    capture = 1.0                          # on a tick
+    now = _run(apply_at=capture, capture=capture)
+    late = _run(apply_at=capture + 0.3, capture=capture)
+    ks = [k for k in now if k * DT >= capture + 0.3]
+    diff = max(max(abs(now[k].x - late[k].x), abs(now[k].psi - late[k].psi)) for k in ks)
+    assert diff < 1e-12
+    # the state did move in those 0.3 s: ignoring the capture time would be centimetres off
+    naive = _run(apply_at=capture + 0.3, capture=capture, fix_t=capture + 0.3)
+    k = ks[0]
+    assert abs(naive[k].x - now[k].x) > 0.05
+
+
+def test_fix_captured_between_ticks_and_applied_late_matches_immediate_within_1e4():
+    capture = 1.01                         # half-way between two ticks
+    now = _run(apply_at=capture, capture=capture)   # applied after the tick before it
+    late = _run(apply_at=capture + 0.3, capture=capture)
+    ks = [k for k in now if k * DT >= capture + 0.3]
+    diff = max(abs(now[k].x - late[k].x) for k in ks)
+    assert diff < 1e-4
+
+
+def test_predicted_at_interpolates_history_and_extrapolates_ahead():
+    est = WallEstimator()
+    feed(est, 0.0, 0.5, 0.0, 0.0)
+    est.propagate(0.0)
+    est.on_fix(fix(0.0, 5.0, 0.0))
+    for k in range(1, 26):
+        feed(est, k * DT, 0.5, 0.0, 0.0)
+        est.propagate(k * DT)
+    x, psi = est.predicted_at(0.25)        # half a second of 0.5 m/s straight at the wall
+    assert x == pytest.approx(5.0 - 0.125, abs=1e-12) and psi == 0.0
+    x, _ = est.predicted_at(0.5 + 0.1)     # 0.1 s beyond the last tick
+    assert x == pytest.approx(5.0 - 0.30, abs=1e-12)
+    assert math.isnan(WallEstimator().predicted_at(1.0)[0])
+
+
+def test_dvl_bottom_lock_lost_holds_velocity_1s_then_invalid():
+    est = WallEstimator(dvl_hold_s=1.0)
+    feed(est, 0.0, 0.2, 0.0, 0.0)
+    est.propagate(0.0)
+    est.on_fix(fix(0.0, 3.0, 0.0))
+    states = {}
+    for k in range(1, 101):
+        t = k * DT
+        est.on_dvl(DvlSample(t, math.nan, math.nan, math.nan, valid=False))
+        est.on_gyro(GyroSample(t, 0.0))
+        est.on_depth(DepthSample(t, 1.0))
+        states[k] = est.propagate(t)
+    held = states[40]                      # 0.8 s after the last valid sample
+    assert held.valid and held.x == pytest.approx(3.0 - 0.2 * 0.8, abs=1e-9)
+    lost = states[60]                      # 1.2 s
+    assert not lost.valid and "DVL bottom lock lost" in lost.status
+    assert lost.u == 0.0
+    # after the hold, the distance stops drifting instead of extrapolating forever
+    assert states[100].x == pytest.approx(states[60].x, abs=0.005)
+    est.on_dvl(DvlSample(2.02, 0.1, 0.0, 0.0))
+    est.on_gyro(GyroSample(2.02, 0.0))
+    assert est.propagate(2.02).valid
+
+
+def test_rejected_stale_and_out_of_order_fixes_are_refused():
+    est = WallEstimator(history_s=1.0)
+    feed(est, 0.0, 0.0, 0.0, 0.0)
+    est.propagate(0.0)
+    assert not est.on_fix(fix(0.0, 3.0, 0.0, accepted=False))
+    assert est.on_fix(fix(0.0, 3.0, 0.0))
+    for k in range(1, 151):
+        feed(est, k * DT, 0.0, 0.0, 0.0)
+        est.propagate(k * DT)
+    assert not est.on_fix(fix(0.5, 3.1, 0.0))            # 2.5 s old, history is 1 s
+    assert "older than the kept history" in est.last_refusal
+    assert est.on_fix(fix(2.9, 3.2, 0.0))
+    assert not est.on_fix(fix(2.8, 3.3, 0.0))            # older than the one applied
+    assert "not newer" in est.last_refusal
+    assert est.propagate(3.0).x == pytest.approx(3.2)
+    assert est.fix_age(3.0) == pytest.approx(0.1)
+
+
+def test_invalid_before_first_fix_and_time_cannot_go_backwards():
+    est = WallEstimator()
+    feed(est, 0.0, 0.0, 0.0, 0.0)
+    e = est.propagate(0.0)
+    assert isinstance(e, Estimate) and not e.valid and e.status == "no sonar fix yet"
+    assert math.isnan(e.x) and est.fix_age(0.0) == math.inf
+    est.propagate(1.0)
+    with pytest.raises(ValueError, match="propagate: t = 0.5"):
+        est.propagate(0.5)
+    with pytest.raises(ValueError, match="lever_arm"):
+        WallEstimator(lever_arm=(0.35, 0.0))
+
+
+def test_gyro_timeout_and_old_fix_make_estimate_invalid():
+    est = WallEstimator(gyro_timeout_s=0.5, max_fix_age_s=5.0)
+    feed(est, 0.0, 0.0, 0.0, 0.1)
+    est.propagate(0.0)
+    est.on_fix(fix(0.0, 3.0, 0.0))
+    est.on_dvl(DvlSample(0.6, 0.0, 0.0, 0.0))
+    e = est.propagate(0.6)
+    assert not e.valid and e.status.startswith("gyro stale 0.6")
+    for k in range(1, 7):
+        feed(est, 0.6 + k, 0.0, 0.0, 0.0)
+        e = est.propagate(0.6 + k)
+    assert not e.valid and e.status.startswith("last fix 6.6 s old")
