@@ -223,3 +223,41 @@ def test_gcs_heartbeat_loss_disarms_after_5s(pair):
     t_disarm = next(t for t, e in veh.events if "GCS heartbeat" in e)
     assert 4.9 <= t_disarm - t_last <= 5.3, t_disarm - t_last
     assert wait_for(lambda: not ap.armed, 1.5)
+
+
+def test_vehicle_lost_while_armed_reads_disarmed_and_sends_neutral(pair):
+    ap, veh = pair
+    ap.arm()
+    ap.send_tau(np.array([20.0, 0.0, 0.0, 0.0]))
+    assert ap.last_manual == (500, 0, 500, 0)
+    veh.close()  # the autopilot goes silent (tether cut, reboot)
+    t0 = time.monotonic()
+    assert wait_for(lambda: not ap.armed, 4.0)
+    assert 2.9 <= time.monotonic() - t0 <= 3.5  # heartbeat_timeout_s 3 s
+    ap.send_tau(np.array([20.0, 0.0, 0.0, 0.0]))
+    assert ap.last_manual == (0, 0, 500, 0)
+    h = ap.health()["thrusters"]
+    assert h.stale and not h.connected
+
+
+def test_signed_link_through_link_file_and_virtual_vehicle(tmp_path):
+    from core.hwlink import HardwareLink
+    from sim.virtual import VirtualVehicle
+    key = tmp_path / "mav.key"
+    key.write_bytes(KEY)
+    veh = VirtualVehicle("paper-calm", tmp_path / "dev", signing_key=KEY, signing_key_file=str(key))
+    veh.start()
+    hw = HardwareLink(veh.write_linkfile(tmp_path / "link.toml"))
+    try:
+        assert hw.linkfile.autopilot.signing_key_file == str(key.resolve())
+        assert wait_for(lambda: hw.autopilot.vehicle_seen, 3.0)
+        hw.arm()
+        assert hw.armed and veh.mav.armed
+        hw.send_tau(np.array([0.0, 10.0, 0.0, 0.0]))
+        assert wait_for(lambda: veh.mav.manual[1] == 500, 1.0)
+        assert veh.mav.conn.mav.signing.goodsig_count > 0
+        hw.disarm()
+        assert not veh.mav.armed
+    finally:
+        hw.close()
+        veh.close()
