@@ -76,7 +76,12 @@ P_LAG = 130
 P_VC = 131
 P_TMEAN = 134
 P_DEPTH = 135
-N_P = 136
+P_WMODE = 136
+N_P = 137
+
+#: where wave kinematics are evaluated (VEHICLE.md §5)
+WAVE_AT_MEAN = "mean"      # low-pass filtered position: linear orbit, no drift (default)
+WAVE_AT_BODY = "body"      # instantaneous position, derivative along the body path: + Stokes drift
 
 
 # --------------------------------------------------------------------------- readable blocks
@@ -227,7 +232,8 @@ def rhs_numpy(params: dict, eta: np.ndarray, nu: np.ndarray, tau: np.ndarray,
 
 # --------------------------------------------------------------------------- fast path
 def pack_params(params: dict, *, current_ned=(0.0, 0.0, 0.0), thruster_lag: bool = True,
-                mean_tau_s: float = MEAN_POSITION_TAU_S, depth_m: float = 4.0) -> np.ndarray:
+                mean_tau_s: float = MEAN_POSITION_TAU_S, depth_m: float = 4.0,
+                wave_point: str = WAVE_AT_MEAN) -> np.ndarray:
     """Packed float parameter vector for :func:`rhs_nb`, shape (N_P,).
 
     Parameters
@@ -242,7 +248,11 @@ def pack_params(params: dict, *, current_ned=(0.0, 0.0, 0.0), thruster_lag: bool
         Mean-position filter time constant, s.
     depth_m : float
         Water depth used by the wave kinematics, m.
+    wave_point : str
+        :data:`WAVE_AT_MEAN` (default) or :data:`WAVE_AT_BODY` (see :class:`VehicleModel`).
     """
+    if wave_point not in (WAVE_AT_MEAN, WAVE_AT_BODY):
+        raise ValueError(f"wave_point: {wave_point!r} must be {WAVE_AT_MEAN!r} or {WAVE_AT_BODY!r}")
     p = make_params(params)
     P = np.zeros(N_P)
     MRB, MA = rigid_body_mass(p), added_mass(p)
@@ -264,6 +274,7 @@ def pack_params(params: dict, *, current_ned=(0.0, 0.0, 0.0), thruster_lag: bool
         raise ValueError(f"mean_tau_s must be > 0, got {mean_tau_s!r}")
     P[P_TMEAN] = mean_tau_s
     P[P_DEPTH] = depth_m
+    P[P_WMODE] = 1.0 if wave_point == WAVE_AT_BODY else 0.0
     return P
 
 
@@ -323,10 +334,19 @@ def rhs_nb(t, x, tau6, P, Wv, dx, wk):
         uf[i] = P[P_VC + i]
         aw[i] = 0.0
     if Wv.shape[0] > 0:
-        # the evaluation point moves with the filter: d/dt u_w(p_m(t), t) = a_w + (p_m_dot . grad) u_w
-        wave_kinematics_moving_nb(t, x[PMEAN], x[PMEAN + 1], x[PMEAN + 2],
-                                  (x[0] - x[PMEAN]) / Tm, (x[1] - x[PMEAN + 1]) / Tm,
-                                  (x[2] - x[PMEAN + 2]) / Tm, Wv, P[P_DEPTH], uw, aw, ac)
+        if P[P_WMODE] < 0.5:
+            # the evaluation point moves with the filter: d/dt u_w(p_m(t), t) = a_w + (p_m_dot . grad) u_w
+            wave_kinematics_moving_nb(t, x[PMEAN], x[PMEAN + 1], x[PMEAN + 2],
+                                      (x[0] - x[PMEAN]) / Tm, (x[1] - x[PMEAN + 1]) / Tm,
+                                      (x[2] - x[PMEAN + 2]) / Tm, Wv, P[P_DEPTH], uw, aw, ac)
+        else:
+            # at the body, derivative along its path p_dot = R nu_1 (for a body riding the
+            # flow this is the material derivative du/dt + (u . grad) u)
+            pd0 = R[0] * x[NU] + R[1] * x[NU + 1] + R[2] * x[NU + 2]
+            pd1 = R[3] * x[NU] + R[4] * x[NU + 1] + R[5] * x[NU + 2]
+            pd2 = R[6] * x[NU] + R[7] * x[NU + 1] + R[8] * x[NU + 2]
+            wave_kinematics_moving_nb(t, x[0], x[1], x[2], pd0, pd1, pd2, Wv, P[P_DEPTH],
+                                      uw, aw, ac)
         for i in range(3):
             uf[i] += uw[i]
             aw[i] += ac[i]
@@ -564,11 +584,18 @@ class VehicleModel:
         Uniform current, NED, m/s.
     waves : WaveComponents or None
         Realised wave field (``realise()`` of a :mod:`sim.waves` field).
+    mean_tau_s : float
+        Time constant of the mean-position filter, s.
+    wave_point : str
+        Where the wave kinematics are taken: ``"mean"`` (default; the low-pass filtered
+        position, linear orbit without drift) or ``"body"`` (the instantaneous position with
+        the derivative along the body's path; adds the second-order Stokes drift).
     """
 
     def __init__(self, params: dict, eta0=None, nu0=None, dt: float | None = None, *,
                  thruster_lag: bool = True, current_ned=(0.0, 0.0, 0.0),
-                 waves: WaveComponents | None = None, mean_tau_s: float = MEAN_POSITION_TAU_S):
+                 waves: WaveComponents | None = None, mean_tau_s: float = MEAN_POSITION_TAU_S,
+                 wave_point: str = WAVE_AT_MEAN):
         self.params = make_params(params)
         self.dt_ms = dt_to_ms(dt)
         self.dt = self.dt_ms / 1000.0
@@ -577,7 +604,7 @@ class VehicleModel:
         self._buf = np.zeros(N_BUF)
         self._buf[B_P:B_P + N_P] = pack_params(self.params, current_ned=current_ned,
                                                thruster_lag=thruster_lag, mean_tau_s=mean_tau_s,
-                                               depth_m=waves.depth_m)
+                                               depth_m=waves.depth_m, wave_point=wave_point)
         self._buf[B_DTMS] = self.dt_ms
         #: views into the flat buffer: state (19,), held command (6,), packed parameters
         self.x = self._buf[B_X:B_X + N_STATE]

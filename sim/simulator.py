@@ -70,11 +70,14 @@ class Simulator:
         First-order thruster lag with time constant ``T_thr``.
     lever_arm : array-like, shape (3,)
         Sonar head position from CO, body frame, m.
+    wave_point : str
+        Where wave kinematics are evaluated: "mean" (default, low-pass filtered position:
+        the linear orbit) or "body" (instantaneous position: adds the Stokes drift).
     """
 
     def __init__(self, params: dict, world: World, eta0, nu0, seed: int,
                  sensors_config: Any = None, sonar_config: Any = None, dt: float | None = None,
-                 thruster_lag: bool = True, lever_arm=SONAR_LEVER_ARM):
+                 thruster_lag: bool = True, lever_arm=SONAR_LEVER_ARM, wave_point: str = "mean"):
         if not isinstance(world, World):
             raise ValueError(f"world: expected sim.world.World, got {type(world).__name__}")
         if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
@@ -96,7 +99,8 @@ class Simulator:
         self.wave_components = comps
         self._model = VehicleModel(self.params, _vec("eta0", eta0, 6), _vec("nu0", nu0, 6), dt,
                                    thruster_lag=thruster_lag,
-                                   current_ned=world.current.velocity_ned(), waves=comps)
+                                   current_ned=world.current.velocity_ned(), waves=comps,
+                                   wave_point=wave_point)
         self.dt = self._model.dt
         self.dt_ms = self._model.dt_ms
         self._tau_max = np.asarray(self.params["tau_max"], dtype=float)

@@ -400,6 +400,87 @@ class JonswapSea:
         return self._fixed().elevation(t, x, y)
 
 
+def reflect(comps: WaveComponents, wall_point, wall_normal_deg: float,
+            coefficient: float) -> WaveComponents:
+    """Add the reflection of every component from a vertical wall (VEHICLE.md §5 option).
+
+    Each component of direction d gets a partner of amplitude R a, direction d - 2 (d.n) n and
+    phase chosen so that the two are in phase on the wall plane n.x = n.p0: at R = 1 the
+    elevation has an antinode and the wall-normal velocity a node at the wall (for normal
+    incidence the horizontal velocity goes as |sin(k d)|, d the distance to the wall).
+
+    Parameters
+    ----------
+    comps : WaveComponents
+        Incident field.
+    wall_point : array-like, shape (2,)
+        A point on the wall face, NED (x, y), m.
+    wall_normal_deg : float
+        Wall normal into the wall, degrees clockwise from north (as :class:`sim.world.Wall`).
+    coefficient : float
+        Reflection coefficient R in [0, 1].
+
+    Returns
+    -------
+    WaveComponents
+        2n components (incident, then reflected); components already travelling away from
+        the wall (d.n <= 0) are not reflected.
+    """
+    R = float(coefficient)
+    if not 0.0 <= R <= 1.0:
+        raise ValueError(f"reflection coefficient: {coefficient!r} must be in [0, 1]")
+    a = math.radians(wall_normal_deg)
+    n = np.array([math.cos(a), math.sin(a)])
+    c = float(n @ np.asarray(wall_point, dtype=float)[:2])
+    d = np.column_stack([np.cos(comps.beta), np.sin(comps.beta)])
+    dn = d @ n
+    towards = dn > 0
+    dr = d - 2.0 * dn[:, None] * n[None, :]
+    beta_r = np.arctan2(dr[:, 1], dr[:, 0])
+    phase_r = comps.phase + 2.0 * comps.k * dn * c
+    amp_r = np.where(towards, R * comps.amp, 0.0)
+    keep = amp_r > 0
+    return WaveComponents(np.concatenate([comps.amp, amp_r[keep]]),
+                          np.concatenate([comps.omega, comps.omega[keep]]),
+                          np.concatenate([comps.k, comps.k[keep]]),
+                          np.concatenate([comps.beta, beta_r[keep]]),
+                          np.concatenate([comps.phase, phase_r[keep]]), comps.depth_m)
+
+
+@dataclass(frozen=True)
+class ReflectedSea:
+    """A wave field plus its reflection from one wall (use as ``World.waves``).
+
+    Parameters
+    ----------
+    incident : RegularWave or JonswapSea
+    wall : sim.world.Wall
+        The reflecting wall (its point and normal).
+    coefficient : float
+        Reflection coefficient R in [0, 1].
+    """
+
+    incident: object
+    wall: object
+    coefficient: float = 1.0
+
+    def __post_init__(self):
+        if not 0.0 <= float(self.coefficient) <= 1.0:
+            raise ValueError(f"coefficient: {self.coefficient!r} must be in [0, 1]")
+
+    def realise(self, rng: np.random.Generator | None = None) -> WaveComponents:
+        return reflect(self.incident.realise(rng), self.wall.point, self.wall.normal_deg,
+                       self.coefficient)
+
+    def kinematics(self, t, x, y, z):
+        """See :meth:`WaveComponents.kinematics` (incident field must have fixed phases)."""
+        return self.realise().kinematics(t, x, y, z)
+
+    def elevation(self, t, x=0.0, y=0.0):
+        """See :meth:`WaveComponents.elevation`."""
+        return self.realise().elevation(t, x, y)
+
+
 def medium(direction_deg: float = 0.0, depth_m: float = DEFAULT_DEPTH_M) -> RegularWave:
     """The "medium waves" preset: regular, H = 0.15 m, T = 1.5 s (VEHICLE.md §5)."""
     return RegularWave(0.15, 1.5, direction_deg, depth_m)

@@ -301,3 +301,29 @@ def test_yaw_stays_wrapped_while_spinning():
     seen = np.array(seen)
     assert np.all((seen >= -math.pi) & (seen < math.pi))
     assert np.any(np.abs(np.diff(seen)) > math.pi)  # it went round at least once
+
+
+def test_kinematics_at_the_body_adds_stokes_drift_of_linear_theory():
+    """VEHICLE.md §5 option: at the body with the material derivative: Stokes drift
+    a^2 omega k e^(-2kz) = 2.9 mm/s at 0.75 m; the default (mean position) has none."""
+    wave = medium().realise()
+    a, k, om, h, z0 = wave.amp[0], wave.k[0], wave.omega[0], wave.depth_m, 0.75
+    fs = math.sinh(k * (h - z0)) / math.sinh(k * h)
+    u0, _ = wave.kinematics(0.0, 0.0, 0.0, z0)
+    drift = {}
+    for mode in ("mean", "body"):
+        m = dyn.VehicleModel(DEFAULT_PARAMS, eta0=[0, 0, z0 - a * fs, 0, 0, 0], nu0=[*u0, 0, 0, 0],
+                             waves=wave, thruster_lag=False, wave_point=mode)
+        x = []
+        for _ in range(8000):
+            m.step()
+            x.append(m.x[0])
+        t = np.arange(1, 8001) * m.dt
+        sel = t > 20.0
+        drift[mode] = np.polyfit(t[sel], np.array(x)[sel], 1)[0]
+    stokes = a * a * om * k * math.exp(-2 * k * z0)
+    assert stokes == pytest.approx(2.9e-3, abs=0.05e-3)
+    assert drift["body"] == pytest.approx(stokes, rel=0.1)
+    assert abs(drift["mean"]) < 0.05 * stokes
+    with pytest.raises(ValueError, match="wave_point"):
+        dyn.VehicleModel(DEFAULT_PARAMS, waves=wave, wave_point="surface")

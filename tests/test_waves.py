@@ -121,3 +121,27 @@ def test_preset_lookup_names_unknown_preset():
     assert isinstance(W.preset("medium"), W.RegularWave)
     with pytest.raises(ValueError, match="rough"):
         W.preset("rough")
+
+
+def test_full_reflection_puts_velocity_node_and_elevation_antinode_at_the_wall():
+    from sim.world import Wall
+    wall = Wall((3.0, 0.0), 0.0)
+    sea = W.ReflectedSea(W.medium(), wall, 1.0)
+    c = sea.realise()
+    k = c.k[0]
+    ts = np.linspace(0.0, 1.5, 151)
+
+    def amps(x):
+        u = np.array([c.kinematics(t, x, 0.0, 0.75)[0][0] for t in ts])
+        return np.abs(u).max(), np.abs(c.elevation(ts, x, 0.0)).max()
+
+    u_free = 0.075 * 2 * math.pi / 1.5 * math.cosh(k * (4 - 0.75)) / math.sinh(4 * k)
+    for d in (0.0, 0.4, 0.8776, 1.5):
+        u_amp, z_amp = amps(3.0 - d)
+        assert u_amp == pytest.approx(2 * u_free * abs(math.sin(k * d)), abs=2e-4)
+        assert z_amp == pytest.approx(0.15 * abs(math.cos(k * d)), abs=2e-4)
+    # partial reflection: the node fills in, R = 0 is the incident wave alone
+    half = W.ReflectedSea(W.medium(), wall, 0.5).realise()
+    assert np.abs([half.kinematics(t, 3.0, 0, 0.75)[0][0] for t in ts]).max() == pytest.approx(0.5 * u_free, abs=2e-4)
+    with pytest.raises(ValueError, match="coefficient"):
+        W.ReflectedSea(W.medium(), wall, 1.5)
