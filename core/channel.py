@@ -1,0 +1,564 @@
+"""The console <-> core message channel (ZeroMQ).
+
+One core serves any number of consoles, on one machine or across a tether.
+
+Wire layout
+-----------
+A channel address is ``tcp://HOST:PORT`` (``HOST:PORT`` and ``:PORT`` are accepted too). The
+core binds two sockets:
+
+* ``PORT``: a PUB socket. Every message is one ZMQ frame whose first byte is its topic:
+
+  - ``b"T"`` + JSON: a telemetry snapshot (``Engine.telemetry()``), about 10 Hz;
+  - ``b"F"`` + 4-byte big-endian header length + JSON header + image bytes: a sonar frame,
+    downsampled to at most :data:`MAX_BINS` x :data:`MAX_BEAMS` uint8, with the fix's
+    first-return points and inlier mask, sent once per new frame.
+
+  Consoles subscribe with one SUB socket per topic, each with ``ZMQ_CONFLATE``: the ZMQ I/O
+  thread keeps only the newest message, so a slow console always reads the latest value and
+  never makes the core queue. The PUB socket has a small send high-water mark and drops
+  rather than blocks, so no console can stall the core.
+* ``PORT + 1``: a ROUTER socket for commands. A console's DEALER sends
+  ``{"id": N, "op": ..., ...}`` as JSON; the core answers each with its ack dict plus the same
+  ``id``. A console whose command times out throws its socket away (lazy-pirate), and the
+  DEALER only queues to live connections (``ZMQ_IMMEDIATE``), so a command sent while the core
+  is down is never delivered late.
+
+JSON here allows NaN and Infinity (Python's ``json`` default): both ends are Python.
+
+Security
+--------
+Listening on loopback needs no key. Listening on any other address requires a shared secret
+(``--authkey-file``, at least 16 bytes, readable by its owner only). From it both ends derive
+CURVE key pairs (X25519 via libsodium in libzmq): the core's sockets are CURVE servers and a
+ZAP handler accepts only clients holding the key derived from the same secret. CURVE encrypts
+and authenticates every message on both sockets, so without the key a client can neither send
+commands nor read telemetry or frames; its handshake is refused and it receives nothing.
+"""
+from __future__ import annotations
+
+import hashlib
+import ipaddress
+import itertools
+import json
+import os
+import stat
+import struct
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+import zmq
+
+DEFAULT_ADDRESS = "tcp://127.0.0.1:47800"
+MAX_BINS = 400
+MAX_BEAMS = 256
+TOPIC_TELEMETRY = b"T"
+TOPIC_FRAME = b"F"
+MIN_KEY_BYTES = 16
+
+
+class ChannelError(Exception):
+    """A channel cannot be set up as asked (bad address, missing or weak key)."""
+
+
+class CommandTimeout(ChannelError):
+    """The core did not answer a command in time (core down, or key refused)."""
+
+
+# --------------------------------------------------------------------------- addresses
+@dataclass(frozen=True, slots=True)
+class Address:
+    """A parsed channel address: telemetry on ``port``, commands on ``port + 1``."""
+
+    host: str
+    port: int
+
+    @property
+    def telemetry(self) -> str:
+        return f"tcp://{self._host_for_url()}:{self.port}"
+
+    @property
+    def commands(self) -> str:
+        return f"tcp://{self._host_for_url()}:{self.port + 1}"
+
+    def _host_for_url(self) -> str:
+        return f"[{self.host}]" if ":" in self.host else self.host
+
+    @property
+    def is_loopback(self) -> bool:
+        return is_loopback(self.host)
+
+    def __str__(self) -> str:
+        return self.telemetry
+
+
+def parse_address(text: str) -> Address:
+    """Parse ``tcp://HOST:PORT``, ``HOST:PORT`` or ``:PORT`` (loopback).
+
+    Raises
+    ------
+    ChannelError
+        Naming what is wrong with the address.
+    """
+    s = str(text).strip()
+    if s.startswith("tcp://"):
+        s = s[len("tcp://"):]
+    elif "://" in s:
+        raise ChannelError(f"address {text!r}: only tcp:// is supported")
+    host, sep, port_s = s.rpartition(":")
+    if not sep:
+        raise ChannelError(f"address {text!r}: expected HOST:PORT")
+    host = host.strip("[]") or "127.0.0.1"
+    if host == "*":
+        host = "0.0.0.0"
+    try:
+        port = int(port_s)
+    except ValueError:
+        raise ChannelError(f"address {text!r}: port {port_s!r} is not a number") from None
+    if not 1 <= port <= 65534:
+        raise ChannelError(f"address {text!r}: port {port} outside 1..65534 (PORT+1 is used too)")
+    return Address(host, port)
+
+
+def is_loopback(host: str) -> bool:
+    """True for 127.0.0.0/8, ::1 and ``localhost``."""
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+# --------------------------------------------------------------------------- keys
+def read_authkey(path: str | os.PathLike) -> bytes:
+    """Read a shared secret from a file (surrounding whitespace stripped).
+
+    Raises
+    ------
+    ChannelError
+        If the file is missing, shorter than 16 bytes, or readable by group or others.
+    """
+    p = Path(path)
+    try:
+        st = p.stat()
+        key = p.read_bytes().strip()
+    except OSError as e:
+        raise ChannelError(f"authkey file {p}: {e.strerror or e}") from None
+    if st.st_mode & (stat.S_IRWXG | stat.S_IRWXO):
+        raise ChannelError(f"authkey file {p}: readable by group/others (mode "
+                           f"{stat.S_IMODE(st.st_mode):o}); chmod 600 it")
+    if len(key) < MIN_KEY_BYTES:
+        raise ChannelError(f"authkey file {p}: key is {len(key)} bytes, need at least {MIN_KEY_BYTES}")
+    return key
+
+
+def curve_keys(authkey: bytes, role: str) -> tuple[bytes, bytes]:
+    """Derive a CURVE (public, secret) key pair, Z85, for ``role`` ("server" or "client")."""
+    seed = hashlib.sha256(b"sonarservo-channel-v1/" + role.encode() + b"/" + authkey).digest()
+    secret = zmq.utils.z85.encode(seed)
+    return zmq.curve_public(secret), secret
+
+
+# --------------------------------------------------------------------------- encoding
+def _dumps(obj: Any) -> bytes:
+    return json.dumps(obj, separators=(",", ":"), default=_json_default).encode()
+
+
+def _json_default(o: Any) -> Any:
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, (np.floating, np.integer, np.bool_)):
+        return o.item()
+    raise TypeError(f"not JSON-serialisable: {type(o).__name__}")
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class FramePacket:
+    """A sonar frame as the console receives it.
+
+    Attributes
+    ----------
+    frame_id : int
+        The core's frame counter.
+    t : float
+        Capture time, s.
+    image : ndarray, shape (n_bins, n_beams), uint8
+        Downsampled intensities, range-major (at most MAX_BINS x MAX_BEAMS).
+    bearings : ndarray, shape (n_beams,)
+        Beam bearings, rad, positive to starboard.
+    range_start, bin_m : float
+        Near edge of bin 0 and the (downsampled) bin size, m.
+    points : ndarray, shape (n, 2)
+        First-return points in the sonar frame (X forward, Y starboard), m.
+    inliers : ndarray, shape (n,), bool
+        Which points the accepted fit used.
+    fix : dict or None
+        The fix as in telemetry (x, psi, accepted, alternatives, ...).
+    """
+
+    frame_id: int
+    t: float
+    image: np.ndarray
+    bearings: np.ndarray
+    range_start: float
+    bin_m: float
+    points: np.ndarray
+    inliers: np.ndarray
+    fix: dict | None
+
+    @property
+    def range_max(self) -> float:
+        return self.range_start + self.image.shape[0] * self.bin_m
+
+
+def downsample_image(image: np.ndarray, max_bins: int = MAX_BINS,
+                     max_beams: int = MAX_BEAMS) -> tuple[np.ndarray, int]:
+    """Shrink a (n_bins, n_beams) uint8 image by block maximum (bright returns survive).
+
+    Returns
+    -------
+    image : ndarray, shape (<= max_bins, <= max_beams), uint8
+    bin_factor : int
+        How many original bins each output bin covers (the bin size grows by this factor).
+    """
+    img = np.asarray(image)
+    if img.ndim != 2:
+        raise ValueError(f"sonar image must be 2-D (n_bins, n_beams), got shape {img.shape}")
+    fb = max(1, -(-img.shape[0] // max_bins))
+    fa = max(1, -(-img.shape[1] // max_beams))
+    if fb > 1 or fa > 1:
+        nb, na = img.shape[0] // fb, img.shape[1] // fa
+        img = img[: nb * fb, : na * fa].reshape(nb, fb, na, fa).max(axis=(1, 3))
+    return np.ascontiguousarray(img, dtype=np.uint8), fb
+
+
+def encode_frame(frame_id: int, t: float, image: np.ndarray, bearings: np.ndarray,
+                 range_start: float, bin_m: float, points: np.ndarray | None = None,
+                 inliers: np.ndarray | None = None, fix: dict | None = None) -> bytes:
+    """Pack a sonar frame message (topic byte included), downsampling the image."""
+    bearings = np.asarray(bearings, dtype=float)
+    img, fb = downsample_image(image)
+    fa = max(1, -(-len(bearings) // MAX_BEAMS))
+    if fa > 1:
+        nb = img.shape[1]
+        bearings = bearings[: nb * fa].reshape(nb, fa).mean(axis=1)
+    pts = np.zeros((0, 2)) if points is None else np.asarray(points, dtype=float).reshape(-1, 2)
+    inl = np.zeros(len(pts), dtype=bool) if inliers is None else np.asarray(inliers, dtype=bool)
+    if len(inl) != len(pts):
+        raise ValueError(f"inlier mask has {len(inl)} entries for {len(pts)} points")
+    header = {
+        "frame_id": int(frame_id), "t": float(t), "shape": list(img.shape),
+        "bearings": bearings.tolist(), "range_start": float(range_start),
+        "bin_m": float(bin_m) * fb, "points": pts.tolist(), "inliers": inl.tolist(), "fix": fix,
+    }
+    hb = _dumps(header)
+    return TOPIC_FRAME + struct.pack(">I", len(hb)) + hb + img.tobytes()
+
+
+def decode_frame(msg: bytes) -> FramePacket:
+    """Unpack a message made by :func:`encode_frame`.
+
+    Raises
+    ------
+    ValueError
+        If the message is truncated or inconsistent.
+    """
+    if not msg.startswith(TOPIC_FRAME) or len(msg) < 5:
+        raise ValueError("not a frame message")
+    (n,) = struct.unpack(">I", msg[1:5])
+    h = json.loads(msg[5:5 + n])
+    nb, na = h["shape"]
+    raw = msg[5 + n:]
+    if len(raw) != nb * na:
+        raise ValueError(f"frame {h.get('frame_id')}: {len(raw)} image bytes for shape {nb}x{na}")
+    pts = np.asarray(h["points"], dtype=float).reshape(-1, 2)
+    return FramePacket(
+        frame_id=int(h["frame_id"]), t=float(h["t"]),
+        image=np.frombuffer(raw, dtype=np.uint8).reshape(nb, na),
+        bearings=np.asarray(h["bearings"], dtype=float), range_start=float(h["range_start"]),
+        bin_m=float(h["bin_m"]), points=pts, inliers=np.asarray(h["inliers"], dtype=bool),
+        fix=h.get("fix"))
+
+
+# --------------------------------------------------------------------------- server
+class _KeyCheck:
+    """ZAP credentials callback: accept only the one client public key."""
+
+    def __init__(self, allowed: bytes):
+        self.allowed = allowed
+        self.refused = 0
+
+    def callback(self, domain: str, key: bytes) -> bool:
+        ok = key == self.allowed  # pyzmq hands the client's public key Z85-encoded
+        if not ok:
+            self.refused += 1
+        return ok
+
+
+class CoreServer:
+    """The core's end of the channel: publishes telemetry and frames, answers commands.
+
+    Parameters
+    ----------
+    address : str
+        Where to listen (see :func:`parse_address`); loopback unless told otherwise.
+    authkey : bytes or None
+        Shared secret. Required when ``address`` is not loopback; enables CURVE.
+
+    Raises
+    ------
+    ChannelError
+        Non-loopback address without a key, or the ports are taken.
+    """
+
+    def __init__(self, address: str = DEFAULT_ADDRESS, authkey: bytes | None = None):
+        self.address = parse_address(address)
+        if not self.address.is_loopback and not authkey:
+            raise ChannelError(f"refusing to listen on {self.address.host} (not loopback) without "
+                               "an authkey: pass --authkey-file")
+        self._ctx = zmq.Context()
+        self._auth = None
+        self.key_check: _KeyCheck | None = None
+        try:
+            self._pub = self._ctx.socket(zmq.PUB)
+            self._router = self._ctx.socket(zmq.ROUTER)
+            for s in (self._pub, self._router):
+                s.setsockopt(zmq.LINGER, 0)
+            self._pub.setsockopt(zmq.SNDHWM, 4)
+            if authkey:
+                from zmq.auth.thread import ThreadAuthenticator
+                pub, sec = curve_keys(authkey, "server")
+                cpub, _ = curve_keys(authkey, "client")
+                self._auth = ThreadAuthenticator(self._ctx)
+                self._auth.start()
+                self.key_check = _KeyCheck(cpub)
+                self._auth.configure_curve_callback(domain="*", credentials_provider=self.key_check)
+                for s in (self._pub, self._router):
+                    s.setsockopt(zmq.CURVE_SERVER, 1)
+                    s.setsockopt(zmq.CURVE_SECRETKEY, sec)
+                    s.setsockopt(zmq.CURVE_PUBLICKEY, pub)
+            self._pub.bind(self.address.telemetry)
+            self._router.bind(self.address.commands)
+        except zmq.ZMQError as e:
+            self.close()
+            raise ChannelError(f"cannot listen on {self.address}: {e}") from None
+        self.telemetry_sent = 0
+        self.frames_sent = 0
+        self.commands_handled = 0
+
+    def publish_telemetry(self, telemetry: dict) -> None:
+        """Send a telemetry snapshot; never blocks (dropped if no console keeps up)."""
+        self._send(TOPIC_TELEMETRY + _dumps(telemetry))
+        self.telemetry_sent += 1
+
+    def publish_frame(self, message: bytes) -> None:
+        """Send a frame made by :func:`encode_frame`; never blocks."""
+        self._send(message)
+        self.frames_sent += 1
+
+    def _send(self, msg: bytes) -> None:
+        try:
+            self._pub.send(msg, zmq.NOBLOCK)
+        except zmq.Again:
+            pass
+
+    def serve_commands(self, handler: Callable[[dict], dict], timeout_s: float = 0.0) -> int:
+        """Answer every command waiting (waiting up to ``timeout_s`` for the first).
+
+        ``handler(cmd) -> ack`` is the engine's command method. A message that is not a JSON
+        object with an ``op`` is answered with an error ack and never reaches the handler.
+
+        Returns
+        -------
+        int
+            Number of commands answered.
+        """
+        n = 0
+        if timeout_s > 0 and not self._router.poll(int(timeout_s * 1000)):
+            return 0
+        while True:
+            try:
+                parts = self._router.recv_multipart(zmq.NOBLOCK)
+            except zmq.Again:
+                return n
+            if len(parts) < 2:
+                continue
+            ident, body = parts[0], parts[-1]
+            ack = self._handle(body, handler)
+            try:
+                self._router.send_multipart([ident, b"", _dumps(ack)], zmq.NOBLOCK)
+            except zmq.Again:
+                pass
+            n += 1
+            self.commands_handled += 1
+
+    @staticmethod
+    def _handle(body: bytes, handler: Callable[[dict], dict]) -> dict:
+        try:
+            cmd = json.loads(body)
+        except (ValueError, UnicodeDecodeError) as e:
+            return {"ok": False, "error": f"command is not JSON: {e}"}
+        if not isinstance(cmd, dict) or not isinstance(cmd.get("op"), str):
+            return {"ok": False, "error": "command must be a JSON object with a string 'op'"}
+        cid = cmd.pop("id", None)
+        try:
+            ack = dict(handler(cmd))
+        except Exception as e:  # the core must answer, whatever the engine raised
+            ack = {"ok": False, "op": cmd.get("op"), "error": f"{type(e).__name__}: {e}"}
+        ack["id"] = cid
+        return ack
+
+    def close(self) -> None:
+        for name in ("_pub", "_router"):
+            s = getattr(self, name, None)
+            if s is not None:
+                s.close(0)
+        if self._auth is not None:
+            self._auth.stop()
+            self._auth = None
+        self._ctx.term()
+
+
+# --------------------------------------------------------------------------- client
+class CoreClient:
+    """A console's end of the channel.
+
+    ``poll_telemetry`` and ``poll_frame`` never block and return the newest message (or None
+    when nothing new arrived). ``command`` sends one command and waits for its ack.
+
+    Parameters
+    ----------
+    address : str
+        The core's address.
+    authkey : bytes or None
+        The core's shared secret, if it has one.
+    """
+
+    def __init__(self, address: str = DEFAULT_ADDRESS, authkey: bytes | None = None):
+        self.address = parse_address(address)
+        self._authkey = authkey
+        self._ctx = zmq.Context()
+        self._sub_t = self._sub(TOPIC_TELEMETRY)
+        self._sub_f = self._sub(TOPIC_FRAME)
+        self._dealer: zmq.Socket | None = None
+        self._get_dealer()  # connect now, so the first command finds the link up
+        self._ids = itertools.count(1)
+        self.last_rx = -float("inf")  # time.monotonic() of the last telemetry
+        self.decode_errors = 0
+
+    def _secure(self, s: zmq.Socket) -> None:
+        if self._authkey:
+            spub, _ = curve_keys(self._authkey, "server")
+            cpub, csec = curve_keys(self._authkey, "client")
+            s.setsockopt(zmq.CURVE_SERVERKEY, spub)
+            s.setsockopt(zmq.CURVE_PUBLICKEY, cpub)
+            s.setsockopt(zmq.CURVE_SECRETKEY, csec)
+
+    def _sub(self, topic: bytes) -> zmq.Socket:
+        s = self._ctx.socket(zmq.SUB)
+        s.setsockopt(zmq.LINGER, 0)
+        s.setsockopt(zmq.CONFLATE, 1)
+        s.setsockopt(zmq.RECONNECT_IVL, 200)
+        s.setsockopt(zmq.RECONNECT_IVL_MAX, 1000)
+        s.setsockopt(zmq.SUBSCRIBE, topic)
+        self._secure(s)
+        s.connect(self.address.telemetry)
+        return s
+
+    def _get_dealer(self) -> zmq.Socket:
+        if self._dealer is None:
+            d = self._ctx.socket(zmq.DEALER)
+            d.setsockopt(zmq.LINGER, 0)
+            d.setsockopt(zmq.IMMEDIATE, 1)
+            d.setsockopt(zmq.RECONNECT_IVL, 200)
+            self._secure(d)
+            d.connect(self.address.commands)
+            self._dealer = d
+        return self._dealer
+
+    def _latest(self, s: zmq.Socket) -> bytes | None:
+        try:
+            return s.recv(zmq.NOBLOCK)
+        except zmq.Again:
+            return None
+
+    def poll_telemetry(self) -> dict | None:
+        """The newest telemetry snapshot since the last call, or None."""
+        msg = self._latest(self._sub_t)
+        if msg is None:
+            return None
+        try:
+            tel = json.loads(msg[1:])
+        except ValueError:
+            self.decode_errors += 1
+            return None
+        self.last_rx = time.monotonic()
+        return tel
+
+    def poll_frame(self) -> FramePacket | None:
+        """The newest sonar frame since the last call, or None."""
+        msg = self._latest(self._sub_f)
+        if msg is None:
+            return None
+        try:
+            return decode_frame(msg)
+        except (ValueError, KeyError, TypeError):
+            self.decode_errors += 1
+            return None
+
+    def telemetry_age(self) -> float:
+        """Seconds since the last telemetry arrived (inf if never)."""
+        return time.monotonic() - self.last_rx
+
+    def command(self, cmd: dict, timeout_s: float = 1.0) -> dict:
+        """Send one command and return the core's ack.
+
+        Raises
+        ------
+        CommandTimeout
+            No ack within ``timeout_s`` (the command socket is then replaced, so a late
+            delivery cannot happen on the next call).
+        """
+        d = self._get_dealer()
+        cid = next(self._ids)
+        body = dict(cmd)
+        body["id"] = cid
+        deadline = time.monotonic() + timeout_s
+        try:
+            # IMMEDIATE: writable only once a connection (and its CURVE handshake) is up
+            if not d.poll(int(timeout_s * 1000) + 1, zmq.POLLOUT):
+                raise zmq.Again()
+            d.send_multipart([b"", _dumps(body)], zmq.NOBLOCK)
+        except zmq.Again:
+            self._drop_dealer()
+            raise CommandTimeout(f"core at {self.address} not connected; "
+                                 f"{cmd.get('op')} not sent") from None
+        while (left := deadline - time.monotonic()) > 0:
+            if not d.poll(int(left * 1000) + 1):
+                break
+            parts = d.recv_multipart()
+            try:
+                ack = json.loads(parts[-1])
+            except ValueError:
+                self.decode_errors += 1
+                continue
+            if ack.pop("id", None) == cid:
+                return ack
+        self._drop_dealer()
+        raise CommandTimeout(f"no answer from core at {self.address} to {cmd.get('op')} "
+                             f"within {timeout_s:.1f} s")
+
+    def _drop_dealer(self) -> None:
+        if self._dealer is not None:
+            self._dealer.close(0)
+            self._dealer = None
+
+    def close(self) -> None:
+        self._drop_dealer()
+        self._sub_t.close(0)
+        self._sub_f.close(0)
+        self._ctx.term()

@@ -1,0 +1,378 @@
+"""``sonarservo core``: a core with no console attached, serving consoles over the channel.
+
+::
+
+    sonarservo core [SCENARIO] [--link LINK.toml] [--listen ADDRESS] [--authkey-file F]
+                    [--speed S] [--seed N] [--arm] [--defaults FILE] [--warmup S] [--hold]
+
+With a SCENARIO (default ``paper-calm``) the core drives the simulator paced to the wall clock
+(``--speed`` times faster); with ``--link`` it drives the hardware described by the link file
+and always starts disarmed. The engine loop runs in its own thread on
+:func:`core.clock.run_realtime`; everything that touches the engine (commands, telemetry
+snapshots, frames) happens between ticks in that thread, so the engine needs no lock. Encoding
+and sending happen in a publisher thread and never block the loop.
+
+Defaults file
+-------------
+Setpoints, gains and detector settings saved by the console ("save as defaults") go to a TOML
+file with ``[setpoint]`` (x_d, psi_d_deg, z_d, ydot_d), ``[gains]`` (kx kz kpsi ku kv kw kr)
+and ``[detector]`` tables, the layout the engine's ``save_defaults`` writes. Its path is
+``--defaults FILE``, else ``$SONARSERVO_DEFAULTS``, else ``~/.config/sonarservo/defaults.toml``.
+When the file exists it overrides the scenario's values (:func:`apply_defaults`).
+
+:func:`start_core_process` is what the console uses to start an embedded core: a subprocess
+of this module, started before the Textual app.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import queue
+import socket
+import subprocess
+import sys
+import threading
+import time
+import tomllib
+from collections import deque
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from core.channel import (DEFAULT_ADDRESS, ChannelError, CoreServer, encode_frame, parse_address,
+                          read_authkey)
+
+TELEMETRY_HZ = 10.0
+
+
+# --------------------------------------------------------------------------- defaults file
+def defaults_path(explicit: str | os.PathLike | None = None) -> Path:
+    """Where the defaults file lives (see the module docstring)."""
+    if explicit:
+        return Path(explicit)
+    env = os.environ.get("SONARSERVO_DEFAULTS")
+    if env:
+        return Path(env)
+    return Path.home() / ".config" / "sonarservo" / "defaults.toml"
+
+
+def load_defaults(path: str | os.PathLike) -> dict[str, dict[str, Any]]:
+    """Read a defaults file: ``{"setpoint": {...}, "gains": {...}, "detector": {...}}``.
+
+    Raises
+    ------
+    ValueError
+        Naming the file (and table) when it cannot be read or has an unknown table.
+    """
+    p = Path(path)
+    try:
+        data = tomllib.loads(p.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as e:
+        raise ValueError(f"defaults file {p}: {e}") from None
+    unknown = sorted(set(data) - {"setpoint", "gains", "detector"})
+    if unknown:
+        raise ValueError(f"defaults file {p}: unknown table(s) {unknown}; known: setpoint, gains, detector")
+    for k, v in data.items():
+        if not isinstance(v, dict):
+            raise ValueError(f"defaults file {p}: [{k}] must be a table")
+    return {k: dict(data.get(k, {})) for k in ("setpoint", "gains", "detector")}
+
+
+def apply_defaults(config: Any, defaults: dict[str, dict[str, Any]], source: str = "defaults") -> Any:
+    """An EngineConfig with the defaults' setpoint, gains and detector values applied.
+
+    Everything is validated before anything is applied; a bad value raises ValueError naming
+    ``source``, the table and the key.
+    """
+    sp, g, det = config.setpoint, config.gains, config.detector
+    try:
+        for key, value in defaults.get("setpoint", {}).items():
+            sp = sp.with_key(key, value)
+        if defaults.get("gains"):
+            g = g.replace(**defaults["gains"])
+        if defaults.get("detector"):
+            det = det.replace(**defaults["detector"])
+    except (ValueError, TypeError) as e:
+        raise ValueError(f"{source}: {e}") from None
+    return replace(config, setpoint=sp, gains=g, detector=det)
+
+
+# --------------------------------------------------------------------------- building a core
+def make_engine(scenario: str | None, link_file: str | None, seed: int | None,
+                defaults_file: Path | None) -> tuple[Any, Any, bool]:
+    """Build (engine, link, is_sim), applying the defaults file if it exists."""
+    from core.engine import Engine, EngineConfig
+
+    truth = None
+    if link_file:
+        from core.hwlink import HardwareLink
+        link = HardwareLink(link_file)
+        cfg = EngineConfig()
+        is_sim = False
+    else:
+        from core.runner import true_wall_state
+        from sim.scenario import build, load_scenario, scenario_wall
+        simulator, link, cfg = build(load_scenario(scenario or "paper-calm"), seed)
+        wall = scenario_wall()
+        is_sim = True
+
+        def truth() -> dict:
+            x, psi, z, ydot = true_wall_state(simulator.eta, simulator.nu, wall)
+            return {"x": x, "psi_deg": math.degrees(psi), "z": z, "ydot": ydot}
+    if defaults_file is not None and defaults_file.is_file():
+        cfg = apply_defaults(cfg, load_defaults(defaults_file), f"defaults file {defaults_file}")
+    return Engine(link, cfg, truth=truth), link, is_sim
+
+
+# --------------------------------------------------------------------------- serving
+def frame_message(frame_id: int, frame: Any, fix: Any, fix_dict: dict | None) -> bytes:
+    """Channel message for one processed frame (image downsampled, first returns, inliers)."""
+    pts = getattr(fix, "points", None)
+    mask = getattr(fix, "inlier_mask", None)
+    return encode_frame(frame_id, frame.t, frame.image, frame.bearings, frame.range_start,
+                        frame.bin_m, pts, mask, fix_dict)
+
+
+class _Publisher(threading.Thread):
+    """Encodes and sends what the loop hands over; a slot of one (latest wins) per topic."""
+
+    def __init__(self, server: CoreServer):
+        super().__init__(name="core-publisher", daemon=True)
+        self.server = server
+        self.q: queue.Queue = queue.Queue()
+        self.stop = threading.Event()
+
+    def put(self, kind: str, payload: Any) -> None:
+        self.q.put((kind, payload))
+
+    def run(self) -> None:
+        while not self.stop.is_set():
+            try:
+                kind, payload = self.q.get(timeout=0.2)
+            except queue.Empty:
+                continue
+            if self.q.qsize() > 4:  # fell behind: skip to the newest of each kind
+                pending = {kind: payload}
+                while True:
+                    try:
+                        k, p = self.q.get_nowait()
+                    except queue.Empty:
+                        break
+                    pending[k] = p
+                items = list(pending.items())
+            else:
+                items = [(kind, payload)]
+            for k, p in items:
+                if k == "T":
+                    self.server.publish_telemetry(p)
+                else:
+                    self.server.publish_frame(frame_message(*p))
+
+
+class CoreService:
+    """Glue between an engine, its loop and the channel (the loop thread does engine calls).
+
+    Parameters
+    ----------
+    engine : Engine
+    server : CoreServer
+    defaults_file : Path
+        Where ``save_defaults`` without a path writes.
+    """
+
+    def __init__(self, engine: Any, server: CoreServer, defaults_file: Path):
+        self.engine = engine
+        self.server = server
+        self.defaults_file = defaults_file
+        self.publisher = _Publisher(server)
+        self._last_pub = -math.inf
+        self._last_frame_id = 0
+        self._last_wall: float | None = None
+        self.wall_period_ms: deque[float] = deque(maxlen=500)
+
+    def handle(self, cmd: dict) -> dict:
+        """Engine command, with ``save_defaults`` defaulting to the core's defaults file."""
+        if cmd.get("op") == "save_defaults" and not cmd.get("path"):
+            self.defaults_file.parent.mkdir(parents=True, exist_ok=True)
+            cmd = {**cmd, "path": str(self.defaults_file)}
+        return self.engine.command(cmd)
+
+    def on_tick(self, engine: Any) -> None:
+        """Between ticks: answer commands, hand telemetry (10 Hz) and new frames over."""
+        now = time.monotonic()
+        if self._last_wall is not None:
+            self.wall_period_ms.append((now - self._last_wall) * 1e3)
+        self._last_wall = now
+        self.server.serve_commands(self.handle)
+        if now - self._last_pub >= 1.0 / TELEMETRY_HZ:
+            self._last_pub = now
+            self.publisher.put("T", self.snapshot())
+        lf = engine.latest_frame()
+        if lf is not None and lf[0] != self._last_frame_id:
+            self._last_frame_id = lf[0]
+            fid, frame, fix = lf
+            self.publisher.put("F", (fid, frame, fix, engine._fix_dict(fix)))
+
+    def snapshot(self) -> dict:
+        """Engine telemetry plus the core's wall-clock tick period (``server`` block)."""
+        tel = self.engine.telemetry()
+        if self.wall_period_ms:
+            p = np.asarray(self.wall_period_ms)
+            tel["server"] = {"wall_period_ms_mean": float(p.mean()),
+                             "wall_period_ms_p99": float(np.percentile(p, 99)),
+                             "wall_period_ms_max": float(p.max()), "n": int(len(p))}
+        return tel
+
+    def run(self, speed: float, stop: threading.Event, hold: bool = False) -> None:
+        """Run the loop (or, with ``hold``, only serve the frozen engine) until ``stop``."""
+        from core.clock import run_realtime
+        self.publisher.start()
+        try:
+            if hold:
+                while not stop.is_set():
+                    self.server.serve_commands(self.handle, timeout_s=0.05)
+                    now = time.monotonic()
+                    if now - self._last_pub >= 1.0 / TELEMETRY_HZ:
+                        self._last_pub = now
+                        self.publisher.put("T", self.snapshot())
+                        lf = self.engine.latest_frame()
+                        if lf is not None:
+                            self.publisher.put("F", (*lf, self.engine._fix_dict(lf[2])))
+            else:
+                run_realtime(self.engine, self.engine.link, None, speed, stop, on_tick=self.on_tick)
+        finally:
+            self.publisher.stop.set()
+            self.publisher.join(timeout=1.0)
+
+
+# --------------------------------------------------------------------------- embedded core
+def free_port_pair(host: str = "127.0.0.1") -> int:
+    """A port P such that P and P+1 are both free on ``host`` now."""
+    for _ in range(50):
+        with socket.socket() as s:
+            s.bind((host, 0))
+            p = s.getsockname()[1]
+        if p >= 65534:
+            continue
+        try:
+            with socket.socket() as s2:
+                s2.bind((host, p + 1))
+            return p
+        except OSError:
+            continue
+    raise ChannelError(f"no free pair of ports on {host}")
+
+
+def start_core_process(scenario: str = "paper-calm", link_file: str | None = None,
+                       address: str | None = None, speed: float = 1.0, arm: bool = True,
+                       seed: int | None = None, log_path: str | os.PathLike | None = None,
+                       extra: list[str] | None = None) -> tuple[subprocess.Popen, str]:
+    """Start ``sonarservo core`` in a process of its own, before any UI exists.
+
+    Returns
+    -------
+    (Popen, address)
+        The process (stdout/stderr to ``log_path`` or discarded) and the address it listens on.
+        A hardware link always starts disarmed, whatever ``arm`` says.
+    """
+    address = address or f"tcp://127.0.0.1:{free_port_pair()}"
+    argv = [sys.executable, "-m", "core.server"]
+    argv += ["--link", str(link_file)] if link_file else [str(scenario)]
+    argv += ["--listen", address, "--speed", repr(float(speed))]
+    if arm and not link_file:
+        argv.append("--arm")
+    if seed is not None:
+        argv += ["--seed", str(int(seed))]
+    argv += list(extra or [])
+    out = open(log_path, "ab") if log_path else subprocess.DEVNULL
+    try:
+        proc = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT,
+                                start_new_session=True)
+    finally:
+        if log_path:
+            out.close()
+    return proc, address
+
+
+# --------------------------------------------------------------------------- CLI
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="sonarservo core",
+                                description="Run a core (simulator or hardware) serving consoles.")
+    p.add_argument("scenario", nargs="?", default=None,
+                   help="scenario name or TOML file (default paper-calm); not with --link")
+    p.add_argument("--link", metavar="LINK.toml", help="hardware link file (starts disarmed)")
+    p.add_argument("--listen", metavar="ADDRESS", default=DEFAULT_ADDRESS,
+                   help=f"channel address, tcp://HOST:PORT (default {DEFAULT_ADDRESS}; PORT+1 "
+                        "carries commands). A non-loopback HOST needs --authkey-file")
+    p.add_argument("--authkey-file", metavar="F", help="shared secret (>= 16 bytes, mode 600): CURVE")
+    p.add_argument("--speed", type=float, default=1.0, help="simulated seconds per wall second")
+    p.add_argument("--seed", type=int, default=None, help="simulator seed (default: the scenario's)")
+    p.add_argument("--arm", action="store_true", help="arm at start (simulator only)")
+    p.add_argument("--defaults", metavar="FILE", help="defaults file (see sonarservo core docs)")
+    p.add_argument("--warmup", type=float, default=0.0, metavar="S",
+                   help="first run S simulated seconds in lockstep (simulator only)")
+    p.add_argument("--hold", action="store_true",
+                   help="do not tick: serve the engine as it is (after --warmup): fixed screens")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+
+    def fail(msg: str) -> int:
+        print(f"sonarservo core: {msg}", file=sys.stderr)
+        return 2
+
+    if args.link and args.scenario:
+        return fail("give a SCENARIO or --link, not both")
+    if args.link and (args.arm or args.warmup):
+        return fail("--arm and --warmup are for the simulator; a hardware core starts disarmed")
+    if not (0 < args.speed <= 1000) or (args.link and args.speed != 1.0):
+        return fail(f"--speed {args.speed}: must be in (0, 1000], and 1 on hardware")
+    try:
+        parse_address(args.listen)
+        key = read_authkey(args.authkey_file) if args.authkey_file else None
+    except ChannelError as e:
+        return fail(str(e))
+    dfile = defaults_path(args.defaults)
+    try:
+        engine, link, is_sim = make_engine(args.scenario, args.link, args.seed, dfile)
+    except Exception as e:  # scenario / link file / defaults errors name their source
+        return fail(str(e))
+    try:
+        server = CoreServer(args.listen, key)
+    except ChannelError as e:
+        link.close()
+        return fail(str(e))
+    if args.arm:
+        ack = engine.command({"op": "arm"})
+        if not ack.get("ok"):
+            print(f"sonarservo core: arm refused: {ack.get('error')}", file=sys.stderr)
+    if args.warmup > 0:
+        from core.clock import run_lockstep
+        run_lockstep(engine, link, args.warmup)
+    service = CoreService(engine, server, dfile)
+    stop = threading.Event()
+    import signal
+    for sig in (signal.SIGTERM, signal.SIGINT, signal.SIGHUP):
+        signal.signal(sig, lambda *_: stop.set())
+    print(f"sonarservo core: {'simulator ' + (args.scenario or 'paper-calm') if is_sim else 'link ' + args.link}"
+          f" listening on {server.address}{' (CURVE)' if key else ''}", flush=True)
+    try:
+        service.run(args.speed, stop, hold=args.hold)
+    finally:
+        try:
+            link.send_tau(np.zeros(4))
+            link.disarm()
+        except Exception:
+            pass
+        link.close()
+        server.close()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
