@@ -371,3 +371,24 @@ def test_render_rejects_a_bad_pose():
 def test_rate_and_latency_are_exposed():
     r = SonarRenderer(SonarConfig(rate_hz=5.0, latency_s=0.3), np.random.default_rng(0))
     assert r.rate_hz == 5.0 and r.latency_s == 0.3
+
+
+def test_head_tilt_equals_pitching_the_pose_nose_down():
+    world = World(walls=(Wall((5.0, 0.0), 0.0),), floor_depth=3.0)
+    tilted = SonarRenderer(quiet(tilt_deg=20.0), np.random.default_rng(0)).mean_image(pose(z=1.0), world)
+    pitched = SonarRenderer(quiet(), np.random.default_rng(0)).mean_image(
+        pose(z=1.0, theta=math.radians(-20.0)), world)
+    assert np.allclose(tilted, pitched, rtol=1e-5, atol=1e-9)
+    level = SonarRenderer(quiet(), np.random.default_rng(0)).mean_image(pose(z=1.0), world)
+    assert not np.allclose(tilted, level)
+
+
+@pytest.mark.parametrize("kw", [dict(blur=True), dict(speckle_looks=4)])
+def test_blur_and_multilook_speckle_smooth_the_background(kw):
+    world = World(walls=(Wall((30.0, 0.0), 0.0),))
+    sd = []
+    for cfg in (quiet(), quiet(**kw)):
+        f = SonarRenderer(cfg, np.random.default_rng(18)).render(0.0, pose(), world)
+        bg = f.image[(f.bin_ranges() > 1.0) & (f.bin_ranges() < 3.0)].astype(float)
+        sd.append(bg.std())
+    assert sd[1] < 0.7 * sd[0], sd
