@@ -70,29 +70,44 @@ def bench_dynamics(repeats: int, waves: bool, batched: bool, n: int = 20_000) ->
     return _median_rate(batch if batched else per_tick, n * m.dt, repeats)
 
 
-def bench_full(repeats: int, sim_seconds: float = 30.0) -> tuple[float, str]:
+def bench_full(repeats: int, sim_seconds: float = 10.0) -> list[tuple[str, float]]:
+    """(b): the full Simulator through SimLink, plus the same without sonar / without
+    anything but dynamics, interleaved run by run so that load changes hit all alike."""
     from sim.link import SimLink
     from sim.simulator import Simulator
 
     world = World((Wall((3.0, 0.0), 0.0),), 4.0, waves=medium())
-    s = Simulator(DEFAULT_PARAMS, world, np.array([0, 0, 0.75, 0, 0, 0.0]), np.zeros(6), 1)
-    parts = ["dynamics", "waves"]
-    parts.append("sensors" if s.sensors is not None else "NO sensors (sim.sensors absent)")
-    parts.append(f"sonar {s.sonar.rate_hz:g} Hz {s.sonar.n_beams}x{s.sonar.n_bins}"
-                 if s.sonar is not None else "NO sonar (sim.sonar absent)")
-    link = SimLink(s)
-    link.arm()
-    link.advance(1.0)  # warm-up (first render, compile)
-    link.poll()
+    variants = {
+        "full": {},
+        "without sonar": {"sonar_config": False},
+        "without sensors and sonar": {"sonar_config": False, "sensors_config": False},
+    }
+    links, names = {}, {}
+    for key, kw in variants.items():
+        s = Simulator(DEFAULT_PARAMS, world, np.array([0, 0, 0.75, 0, 0, 0.0]), np.zeros(6), 1, **kw)
+        parts = ["dynamics + waves"]
+        if s.sensors is not None:
+            parts.append("sensors")
+        if s.sonar is not None:
+            parts.append(f"sonar {s.sonar.rate_hz:g} Hz {s.sonar.n_beams}x{s.sonar.n_bins}")
+        if key == "full" and (s.sensors is None or s.sonar is None):
+            parts.append("(sim.sensors / sim.sonar missing!)")
+        link = SimLink(s)
+        link.arm()
+        link.advance(1.0)  # warm-up (first render, compile)
+        link.poll()
+        links[key], names[key] = link, " + ".join(parts)
     n = int(round(sim_seconds / 0.1))
-
-    def run():
-        for _ in range(n):
-            link.send_tau(np.array([2.0, 1.0, 0.0, 0.1]))
-            link.advance(0.1)
-            link.poll()
-
-    return _median_rate(run, sim_seconds, repeats), ", ".join(parts)
+    rates: dict[str, list[float]] = {k: [] for k in variants}
+    for _ in range(repeats):
+        for key, link in links.items():
+            t0 = time.perf_counter()
+            for _ in range(n):
+                link.send_tau(np.array([2.0, 1.0, 0.0, 0.1]))
+                link.advance(0.1)
+                link.poll()
+            rates[key].append(sim_seconds / (time.perf_counter() - t0))
+    return [(names[k], statistics.median(v)) for k, v in rates.items()]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -111,9 +126,10 @@ def main(argv: list[str] | None = None) -> int:
     ]
     for name, v in rows:
         print(f"  {name}  {v:10.1f} x {v / base:7.1f}   target >= 1000 x")
-    full, parts = bench_full(max(3, r // 2))
-    print(f"  (b) Simulator via SimLink: {parts}")
-    print(f"      {'':44s}{full:10.1f} x {full / base:7.1f}   target >= 100 x")
+    print("  (b) Simulator through SimLink.advance(0.1), 10 s runs, interleaved:")
+    for i, (name, v) in enumerate(bench_full(max(5, r))):
+        tgt = "   target >= 100 x" if i == 0 else ""
+        print(f"      {name:44s}{v:10.1f} x {v / base:7.1f}  ({1000.0 / v:.2f} ms per simulated s){tgt}")
     return 0
 
 
