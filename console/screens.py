@@ -1,0 +1,68 @@
+"""The help screen: every key the console binds, generated from the bindings themselves."""
+from __future__ import annotations
+
+from rich.table import Table
+from rich.text import Text
+from textual.app import ComposeResult
+from textual.binding import Binding
+from textual.containers import VerticalScroll
+from textual.screen import ModalScreen
+from textual.widgets import Static
+
+TUNING_HELP = (
+    "Tuning: select a setpoint or gain with up/down (or j/k); +/- step it by the increment "
+    "shown, [ and ] divide or multiply the increment by 10; e or Enter types a value in the "
+    "entry box (Enter applies, Esc cancels). Values are checked against the core's bounds "
+    "before they are sent; the table shows what the core applies, read back from telemetry.\n"
+    "Sonar fan: first returns green (inliers) and red (outliers); yellow the accepted fit "
+    "(red if rejected), cyan the desired wall (x_d, psi_d); o adds least squares (magenta) "
+    "and Hough (blue) with their x and psi in the top line.\n"
+    "ctrl+p opens the command palette (every action, plus 'set <key>')."
+)
+
+
+def key_label(key: str) -> str:
+    """Readable key names: 'ctrl+x' -> 'Ctrl+X', 'question_mark' -> '?'."""
+    names = {"question_mark": "?", "plus": "+", "minus": "-", "equals_sign": "=",
+             "left_square_bracket": "[", "right_square_bracket": "]", "enter": "Enter",
+             "escape": "Esc", "up": "\u2191", "down": "\u2193"}
+    out = []
+    for k in key.split(","):
+        k = k.strip()
+        if k in names:
+            out.append(names[k])
+        elif "+" in k:
+            out.append("+".join(p.capitalize() if len(p) > 1 else p.upper() for p in k.split("+")))
+        else:
+            out.append(k.upper() if k.startswith("f") and k[1:].isdigit() else k)
+    return " / ".join(out)
+
+
+class HelpScreen(ModalScreen[None]):
+    """Lists every binding of the app (key, what it does, binding id)."""
+
+    DEFAULT_CSS = """
+    HelpScreen { align: center middle; }
+    HelpScreen > VerticalScroll { width: 90; max-width: 95%; height: auto; max-height: 90%;
+        border: thick $accent; background: $surface; padding: 0 1; }
+    """
+    BINDINGS = [Binding("escape,q,question_mark,f1", "close_help", "Close help", id="help_close")]
+
+    def __init__(self, bindings: list[Binding]):
+        super().__init__()
+        self._bindings = bindings
+
+    def compose(self) -> ComposeResult:
+        table = Table(title="sonarservo console keys", expand=True, show_edge=False)
+        table.add_column("key", style="bold cyan", no_wrap=True)
+        table.add_column("action")
+        table.add_column("id", style="grey50")
+        for b in self._bindings:
+            table.add_row(key_label(b.key), b.description or b.action, b.id or "")
+        table.add_row(key_label("escape,q,question_mark,f1"), "close this help", "help_close")
+        with VerticalScroll():
+            yield Static(table)
+            yield Static(Text(TUNING_HELP, style="grey85"))
+
+    def action_close_help(self) -> None:
+        self.dismiss(None)

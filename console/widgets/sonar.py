@@ -1,0 +1,316 @@
+"""The sonar fan: the latest frame resampled to the widget, with fits and setpoint overlaid.
+
+Drawn with the line API: each terminal cell is two pixels stacked (upper half block, the
+foreground colour the upper pixel, the background the lower), so the fan has double vertical
+resolution and square-ish pixels. The polar -> pixel lookup is computed once per widget size
+and frame geometry; a new frame costs one fancy-index and one pass building Strips from a
+table of precomputed Styles.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from rich.color import Color
+from rich.segment import Segment
+from rich.style import Style
+from textual.strip import Strip
+from textual.widget import Widget
+
+# palette: 0..N_LEVELS-1 sonar intensity, then overlay colours
+N_LEVELS = 16
+BG, RING, INLIER, OUTLIER, FIT, DESIRED, LSQ, HOUGH = range(N_LEVELS, N_LEVELS + 8)
+N_COLOURS = N_LEVELS + 8
+_OVERLAY_RGB = {
+    BG: (0, 0, 0), RING: (90, 90, 90), INLIER: (0, 255, 90), OUTLIER: (255, 40, 40),
+    FIT: (255, 255, 0), DESIRED: (0, 220, 255), LSQ: (255, 0, 255), HOUGH: (80, 120, 255),
+}
+
+
+def _intensity_rgb(level: int) -> tuple[int, int, int]:
+    """Dark blue -> amber -> white, the usual imaging-sonar palette."""
+    a = level / (N_LEVELS - 1)
+    r = int(255 * min(1.0, 1.6 * a))
+    g = int(255 * max(0.0, min(1.0, 1.6 * a - 0.45)))
+    b = int(40 + 80 * (1 - a) if a < 0.7 else 255 * (a - 0.7) / 0.3)
+    return r, g, min(b, 255)
+
+
+def _palette() -> list[Color]:
+    cols = [Color.from_rgb(*_intensity_rgb(i)) for i in range(N_LEVELS)]
+    cols += [Color.from_rgb(*_OVERLAY_RGB[i]) for i in range(N_LEVELS, N_COLOURS)]
+    return cols
+
+
+_COLOURS = _palette()
+#: STYLES[top * N_COLOURS + bottom]: upper-half-block foreground top, background bottom
+STYLES = [Style(color=_COLOURS[t], bgcolor=_COLOURS[b]) for t in range(N_COLOURS) for b in range(N_COLOURS)]
+LABEL_STYLE = Style(color="white", bgcolor="black", bold=True)
+HALF = "\u2580"
+
+
+def nice_step(span: float, n: int = 4) -> float:
+    """A 1-2-5 step giving about ``n`` divisions of ``span``."""
+    raw = max(span / max(n, 1), 1e-9)
+    mag = 10 ** math.floor(math.log10(raw))
+    for m in (1, 2, 5, 10):
+        if m * mag >= raw:
+            return m * mag
+    return 10 * mag
+
+
+class FanGeometry:
+    """Pixel <-> sonar-frame mapping for a widget of ``width`` x ``height`` cells.
+
+    The apex (sonar) sits at the bottom centre; X (forward) points up, Y (starboard) right.
+    ``lut`` (shape (2*height_px_rows, width)) holds for each pixel the flat index
+    ``bin * n_beams + beam`` into the frame image, or -1 outside the fan.
+    """
+
+    def __init__(self, width: int, height: int, bearings: np.ndarray, range_start: float,
+                 bin_m: float, n_bins: int, top_rows: int = 1):
+        self.width, self.height = width, height
+        self.top_rows = top_rows
+        self.ph = max(2 * (height - top_rows), 2)  # pixel rows below the legend line
+        self.bearings = np.asarray(bearings, dtype=float)
+        self.range_start, self.bin_m, self.n_bins = range_start, bin_m, n_bins
+        self.range_max = range_start + n_bins * bin_m
+        nb = len(self.bearings)
+        db = (self.bearings[-1] - self.bearings[0]) / max(nb - 1, 1) if nb > 1 else math.radians(1)
+        self.b_lo, self.b_hi = self.bearings[0] - db / 2, self.bearings[-1] + db / 2
+        R = self.range_max
+        y_lo = R * min(math.sin(self.b_lo), 0.0)
+        y_hi = R * max(math.sin(self.b_hi), 0.0)
+        x_hi = R
+        self.scale = min((width - 1) / max(y_hi - y_lo, 1e-6), (self.ph - 1) / x_hi)  # px per m
+        self.ox = (width - 1) / 2 - (y_hi + y_lo) / 2 * self.scale  # apex column, px
+        self.oy = self.ph - 1  # apex row, px
+        rows, cols = np.mgrid[0:self.ph, 0:width]
+        X = (self.oy - rows) / self.scale
+        Y = (cols - self.ox) / self.scale
+        r = np.hypot(X, Y)
+        b = np.arctan2(Y, X)
+        k = np.floor((r - range_start) / bin_m).astype(np.int64)
+        beam = np.clip(np.searchsorted(self.bearings, b), 0, nb - 1)
+        if nb > 1:  # nearest of the two neighbours
+            left = np.clip(beam - 1, 0, nb - 1)
+            closer = np.abs(self.bearings[left] - b) < np.abs(self.bearings[beam] - b)
+            beam = np.where(closer, left, beam)
+        inside = (k >= 0) & (k < n_bins) & (b >= self.b_lo) & (b <= self.b_hi)
+        self.inside = inside
+        self.lut = np.where(inside, k * nb + beam, -1)
+        self.flat = self.lut.ravel()
+        self.mask = self.flat >= 0
+
+    def key(self) -> tuple:
+        return (self.width, self.height, len(self.bearings), float(self.bearings[0]),
+                float(self.bearings[-1]), self.range_start, self.bin_m, self.n_bins)
+
+    def to_px(self, X: np.ndarray, Y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Sonar-frame metres (X fwd, Y stbd) -> integer (row, col) pixels."""
+        return (np.rint(self.oy - np.asarray(X) * self.scale).astype(int),
+                np.rint(self.ox + np.asarray(Y) * self.scale).astype(int))
+
+    def in_fan(self, X: np.ndarray, Y: np.ndarray) -> np.ndarray:
+        r = np.hypot(X, Y)
+        b = np.arctan2(Y, X)
+        return (r <= self.range_max) & (r >= self.range_start) & (b >= self.b_lo) & (b <= self.b_hi)
+
+
+def wall_line_points(x: float, psi: float, geo: FanGeometry) -> tuple[np.ndarray, np.ndarray]:
+    """Points of the wall line ``X cos(psi) - Y sin(psi) = x`` inside the fan, metres.
+
+    x : distance from the sonar to the wall, m; psi : wall-relative yaw, rad (0 facing the
+    wall, clockwise positive), as in :class:`core.detect.WallFix`.
+    """
+    if not (math.isfinite(x) and math.isfinite(psi)):
+        return np.zeros(0), np.zeros(0)
+    R = geo.range_max
+    s = np.linspace(-R, R, int(4 * R * geo.scale) + 2)
+    # foot of the perpendicular at x * n, n = (cos psi, -sin psi); direction (sin psi, cos psi)
+    X = x * math.cos(psi) + s * math.sin(psi)
+    Y = -x * math.sin(psi) + s * math.cos(psi)
+    keep = geo.in_fan(X, Y)
+    return X[keep], Y[keep]
+
+
+class SonarFan(Widget):
+    """The sonar fan display.
+
+    Feed it with :meth:`set_frame` (a :class:`core.channel.FramePacket`) and
+    :meth:`set_setpoint` (x_d m, psi_d rad); toggle the least-squares and Hough fits with
+    :attr:`show_alternatives`.
+    """
+
+    DEFAULT_CSS = "SonarFan { height: 1fr; width: 1fr; background: black; }"
+
+    def __init__(self, **kw):
+        super().__init__(**kw)
+        self.frame = None
+        self.x_d = math.nan
+        self.psi_d = math.nan
+        self.show_alternatives = False
+        self._geo: FanGeometry | None = None
+        self._strips: list[Strip] = []
+        self._dirty = True
+        self.legend = ""
+
+    # -- inputs
+    def set_frame(self, frame) -> None:
+        self.frame = frame
+        self._dirty = True
+        self.refresh()
+
+    def set_setpoint(self, x_d: float, psi_d: float) -> None:
+        if (x_d, psi_d) != (self.x_d, self.psi_d):
+            self.x_d, self.psi_d = x_d, psi_d
+            self._dirty = True
+            self.refresh()
+
+    def toggle_alternatives(self) -> bool:
+        self.show_alternatives = not self.show_alternatives
+        self._dirty = True
+        self.refresh()
+        return self.show_alternatives
+
+    def on_resize(self, event) -> None:
+        self._dirty = True
+
+    # -- drawing
+    def _geometry(self) -> FanGeometry | None:
+        w, h = self.size.width, self.size.height
+        if w < 8 or h < 4:
+            return None
+        f = self.frame
+        if f is None:  # default Gemini-like fan until the first frame: 256 beams, 120 deg, 8 m
+            args = (np.radians(np.linspace(-60, 60, 256)), 0.3, 0.03, 257)
+        else:
+            args = (f.bearings, f.range_start, f.bin_m, f.image.shape[0])
+        geo = self._geo
+        key = (w, h, len(args[0]), float(args[0][0]), float(args[0][-1]), *args[1:])
+        if geo is None or geo.key() != key:
+            geo = self._geo = FanGeometry(w, h, *args)
+        return geo
+
+    def _rebuild(self) -> None:
+        self._dirty = False
+        geo = self._geometry()
+        if geo is None:
+            self._strips = []
+            return
+        pix = np.full(geo.ph * geo.width, BG, dtype=np.int16)
+        f = self.frame
+        if f is not None:
+            img = f.image.ravel()
+            lv = (img[geo.flat[geo.mask]].astype(np.int32) * N_LEVELS) >> 8
+            pix[geo.mask] = lv
+        else:
+            pix[geo.mask] = 0
+        pix = pix.reshape(geo.ph, geo.width)
+        labels: dict[tuple[int, int], str] = {}
+
+        def put(X, Y, colour):
+            r, c = geo.to_px(X, Y)
+            ok = (r >= 0) & (r < geo.ph) & (c >= 0) & (c < geo.width)
+            pix[r[ok], c[ok]] = colour
+
+        def text(row_px: int, col: int, s: str):
+            cy = row_px // 2 + geo.top_rows
+            for i, ch in enumerate(s):
+                if 0 <= col + i < geo.width and geo.top_rows <= cy < self.size.height:
+                    labels[(cy, col + i)] = ch
+
+        # range rings, labelled on the starboard edge of the fan
+        R = geo.range_max
+        step = nice_step(R, 4)
+        a = np.linspace(geo.b_lo, geo.b_hi, int(4 * R * geo.scale) + 8)
+        ring = step
+        while ring <= R + 1e-9:
+            put(ring * np.cos(a), ring * np.sin(a), RING)
+            r, c = geo.to_px(np.array([ring * math.cos(geo.b_hi)]), np.array([ring * math.sin(geo.b_hi)]))
+            text(int(r[0]), int(c[0]) + 1, f"{ring:g}m")
+            ring += step
+        # bearing lines every 30 deg, labelled at the outer ring
+        rr = np.linspace(0, R, int(R * geo.scale) + 2)
+        for deg in range(-90, 91, 30):
+            b = math.radians(deg)
+            if geo.b_lo - 1e-6 <= b <= geo.b_hi + 1e-6:
+                put(rr * math.cos(b), rr * math.sin(b), RING)
+                r, c = geo.to_px(np.array([R * math.cos(b)]), np.array([R * math.sin(b)]))
+                lab = f"{deg:+d}\u00b0" if deg else "0\u00b0"
+                text(max(int(r[0]) - 2, 0), int(c[0]) - len(lab) // 2, lab)
+        # desired wall line
+        put(*wall_line_points(self.x_d, self.psi_d, geo), DESIRED)
+        fix = f.fix if f is not None else None
+        legend = []
+        if fix is not None:
+            alts = fix.get("alternatives") or {}
+            if self.show_alternatives:
+                for name, colour in (("lsq", LSQ), ("hough", HOUGH)):
+                    v = alts.get(name)
+                    if v and v[0] is not None and v[1] is not None:
+                        put(*wall_line_points(v[0], v[1], geo), colour)
+            if fix.get("x") is not None and fix.get("psi") is not None:
+                put(*wall_line_points(fix["x"], fix["psi"], geo), FIT if fix.get("accepted") else OUTLIER)
+        if f is not None and len(f.points):
+            X, Y = f.points[:, 0], f.points[:, 1]
+            put(X[~f.inliers], Y[~f.inliers], OUTLIER)
+            put(X[f.inliers], Y[f.inliers], INLIER)
+        self.legend = self._legend_text(fix)
+        self._strips = self._to_strips(pix, labels, geo)
+
+    def _legend_text(self, fix: dict | None) -> str:
+        def xp(x, p):
+            if x is None or p is None:
+                return "x   --   psi   --  "
+            return f"x {x:5.2f} m psi {math.degrees(p):+5.1f}\u00b0"
+
+        if self.frame is None:
+            return " sonar: waiting for the first frame"
+        head = f" frame {self.frame.frame_id}"
+        if fix is None:
+            return head + "  no fix"
+        s = f"{head}  {fix.get('method', 'ransac').upper()} {xp(fix.get('x'), fix.get('psi'))}"
+        s += "  ok" if fix.get("accepted") else f"  REJECTED: {fix.get('reason')}"
+        if self.show_alternatives:
+            alts = fix.get("alternatives") or {}
+            for name in ("lsq", "hough"):
+                v = alts.get(name) or [None, None]
+                s += f" | {name.upper()} {xp(v[0], v[1])}"
+        return s
+
+    def _to_strips(self, pix: np.ndarray, labels: dict, geo: FanGeometry) -> list[Strip]:
+        w = geo.width
+        strips = [Strip([Segment(self.legend[:w].ljust(w), LABEL_STYLE)], w)]
+        codes = pix[0::2] * N_COLOURS + pix[1::2]
+        for y in range(codes.shape[0]):
+            row = codes[y]
+            cy = y + geo.top_rows
+            segs: list[Segment] = []
+            # runs of equal style
+            change = np.flatnonzero(np.diff(row)) + 1
+            starts = np.concatenate(([0], change))
+            ends = np.concatenate((change, [w]))
+            for s0, e0 in zip(starts.tolist(), ends.tolist()):
+                st = STYLES[int(row[s0])]
+                lab = [i for i in range(s0, e0) if (cy, i) in labels]
+                if not lab:
+                    segs.append(Segment(HALF * (e0 - s0), st))
+                    continue
+                i = s0
+                for j in lab:
+                    if j > i:
+                        segs.append(Segment(HALF * (j - i), st))
+                    segs.append(Segment(labels[(cy, j)], LABEL_STYLE))
+                    i = j + 1
+                if i < e0:
+                    segs.append(Segment(HALF * (e0 - i), st))
+            strips.append(Strip(segs, w))
+        return strips
+
+    def render_line(self, y: int) -> Strip:
+        if self._dirty:
+            self._rebuild()
+        if 0 <= y < len(self._strips):
+            return self._strips[y]
+        return Strip.blank(self.size.width, self.rich_style)
