@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import warnings
 from collections import deque
 from typing import Any
 
@@ -96,6 +97,10 @@ class Simulator:
             comps = waves.realise(self._rngs["waves"])
         else:
             raise ValueError(f"world.waves: {type(waves).__name__} is not a sim.waves field")
+        if waves is not None and abs(comps.depth_m - float(world.floor_depth)) > 0.01:
+            warnings.warn(f"world.waves has water depth {comps.depth_m:g} m but world.floor_depth "
+                          f"is {world.floor_depth:g} m; the wave kinematics use {comps.depth_m:g} m",
+                          stacklevel=2)
         self.wave_components = comps
         self._model = VehicleModel(self.params, _vec("eta0", eta0, 6), _vec("nu0", nu0, 6), dt,
                                    thruster_lag=thruster_lag,

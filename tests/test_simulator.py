@@ -288,3 +288,9 @@ def test_sonar_truth_is_the_pose_at_capture_not_at_delivery():
     for f in frames[1:]:
         assert f.truth.x == pytest.approx(truth_at[round(f.t, 3)], abs=1e-9)
         assert f.truth.x - truth_at[round(f.t + 0.3, 3)] > 0.02  # it moved on since capture
+
+
+def test_wave_depth_differing_from_floor_depth_is_warned():
+    world = World((Wall((3.0, 0.0), 0.0),), 10.0, waves=medium())  # medium(): 4 m water
+    with pytest.warns(UserWarning, match="depth 4 m but world.floor_depth is 10 m"):
+        Simulator(DEFAULT_PARAMS, world, ETA0, np.zeros(6), 1, sensors_config=False, sonar_config=False)
