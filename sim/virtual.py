@@ -79,6 +79,10 @@ class MavlinkVehicle:
         self.gcs_seen = False
         self.failsafe = ""
         self.events: list[tuple[float, str]] = []
+        # ArduSub parameters this vehicle implements (JS_GAIN_DEFAULT 1: x = 1000 is tau_max)
+        self.params = {"SYSID_MYGCS": float(gcs_sysid), "FS_GCS_ENABLE": 2.0,
+                       "FS_GCS_TIMEOUT": float(gcs_timeout_s), "FS_PILOT_INPUT": 2.0,
+                       "FS_PILOT_TIMEOUT": float(pilot_timeout_s), "JS_GAIN_DEFAULT": 1.0}
         self._t0 = time.monotonic()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._loop, name="mav-vehicle", daemon=True)
@@ -122,6 +126,15 @@ class MavlinkVehicle:
             self.manual = (int(msg.x), int(msg.y), int(msg.z), int(msg.r))
             self.manual_count += 1
             self.last_manual_t = now
+        elif mtype == "PARAM_REQUEST_READ" and msg.target_system == self.sysid:
+            pid = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode("ascii", "replace")
+            names = list(self.params)
+            name = pid.rstrip("\x00") if msg.param_index < 0 else (
+                names[msg.param_index] if 0 <= msg.param_index < len(names) else "")
+            if name in self.params:  # unknown names get no reply, as on ArduPilot
+                self.conn.mav.param_value_send(name.encode("ascii"), self.params[name],
+                                               mavlink.MAV_PARAM_TYPE_REAL32, len(names),
+                                               names.index(name))
         elif mtype == "COMMAND_LONG" and msg.target_system == self.sysid:
             if msg.command == 400:
                 arm = msg.param1 > 0.5

@@ -261,3 +261,12 @@ def test_signed_link_through_link_file_and_virtual_vehicle(tmp_path):
     finally:
         hw.close()
         veh.close()
+
+
+def test_failsafe_and_gain_parameters_read_at_connect_and_shown(pair):
+    ap, veh = pair
+    assert wait_for(lambda: len(ap.params) == 6, 3.0), ap.params
+    assert ap.params["FS_PILOT_TIMEOUT"] == 3.0 and ap.params["FS_GCS_TIMEOUT"] == 5.0
+    assert ap.params["FS_GCS_ENABLE"] == 2.0 and ap.params["SYSID_MYGCS"] == 255.0
+    d = ap.health()["thrusters"].detail
+    assert d.startswith("disarmed MANUAL; ") and "FS_PILOT_TIMEOUT 3 s" in d and "JS_GAIN_DEFAULT 1" in d

@@ -49,6 +49,10 @@ GCS_COMPID = 190
 G = 9.81
 MAV_CMD_COMPONENT_ARM_DISARM = 400
 ARMED_BIT = 0x80  # MAV_MODE_FLAG_SAFETY_ARMED
+#: Failsafe and pilot-gain parameters read at connect and shown in the thrusters' health
+#: (PROTOCOLS.md §5.3: check them before trusting the vehicle's reaction to a lost link).
+CONNECT_PARAMS = ("FS_GCS_ENABLE", "FS_GCS_TIMEOUT", "FS_PILOT_INPUT", "FS_PILOT_TIMEOUT",
+                  "JS_GAIN_DEFAULT", "SYSID_MYGCS")
 ARDUSUB_MODES = {0: "STABILIZE", 1: "ACRO", 2: "ALT_HOLD", 3: "AUTO", 4: "GUIDED", 7: "CIRCLE",
                  9: "SURFACE", 16: "POSHOLD", 19: "MANUAL", 20: "MOTOR_DETECT", 21: "SURFTRAK"}
 
@@ -177,6 +181,9 @@ class MavlinkAutopilot:
         self.manual_sent = 0
         self._armed = False
         self.mode = ""
+        self.params: dict[str, float] = {}
+        self._param_tries = 0
+        self._param_sent = -math.inf
         self.hb = HealthTracker("thrusters", stale_s=heartbeat_timeout_s)
         self.att = HealthTracker("attitude", stale_s=1.0)
         self.press = HealthTracker("autopilot_depth", stale_s=1.0)
@@ -208,9 +215,15 @@ class MavlinkAutopilot:
     def health(self, now: float | None = None) -> dict[str, LinkHealth]:
         now = time.monotonic() if now is None else now
         hb = self.hb.snapshot(now)
+        state = "armed" if self.armed else "disarmed"
+        if self.mode:
+            state += f" {self.mode}"
+        ptxt = self.params_text()
+        detail = state + (f"; {ptxt}" if ptxt else "")
+        if hb.detail and not self.vehicle_seen:
+            detail = hb.detail
         hb = LinkHealth(hb.name, hb.rate_hz, hb.age_s, hb.decode_errors, hb.stale,
-                        self.vehicle_seen and not hb.stale,
-                        hb.detail or ("armed" if self.armed else "disarmed"))
+                        self.vehicle_seen and not hb.stale, detail)
         return {"thrusters": hb, "attitude": self.att.snapshot(now),
                 "autopilot_depth": self.press.snapshot(now)}
 
@@ -238,6 +251,22 @@ class MavlinkAutopilot:
             self._last_manual_sent = now
             self.last_manual = (x, y, z, r)
             self.manual_sent += 1
+
+    def _request_params(self, now: float) -> None:
+        """PARAM_REQUEST_READ for every missing :data:`CONNECT_PARAMS` entry."""
+        with self._send_lock:
+            for name in CONNECT_PARAMS:
+                if name not in self.params:
+                    self._conn.mav.param_request_read_send(self.target_system, self.target_component,
+                                                           name.encode("ascii"), -1)
+        self._param_sent = now
+        self._param_tries += 1
+
+    def params_text(self) -> str:
+        """The failsafe/gain parameters read at connect, for display ("" before any)."""
+        units = {"FS_GCS_TIMEOUT": " s", "FS_PILOT_TIMEOUT": " s"}
+        return ", ".join(f"{k} {self.params[k]:g}{units.get(k, '')}" for k in CONNECT_PARAMS
+                         if k in self.params)
 
     def _send_heartbeat(self) -> None:
         with self._send_lock:
@@ -291,6 +320,9 @@ class MavlinkAutopilot:
                     self._send_heartbeat()
                 if now - self._last_manual_sent >= self.manual_period * 0.95:
                     self._send_manual()
+                if (self.vehicle_seen and self._param_tries < 3 and now - self._param_sent > 2.0
+                        and any(p not in self.params for p in CONNECT_PARAMS)):
+                    self._request_params(now)
             except OSError as e:  # no peer yet on udpin, port gone: keep trying
                 self.hb.detail = f"send failed: {e}"
             due = min(self._last_hb_sent + self.heartbeat_period,
@@ -335,6 +367,10 @@ class MavlinkAutopilot:
                     self._samples.append(DepthSample(t=t, z=z))
                 self.press.set_connected(True)
                 self.press.mark(t)
+            elif mtype == "PARAM_VALUE":
+                name = msg.param_id.rstrip("\x00") if isinstance(msg.param_id, str) else \
+                    msg.param_id.decode("ascii", "replace").rstrip("\x00")
+                self.params[name] = float(msg.param_value)
             elif mtype == "COMMAND_ACK":
                 with self._ack_cv:
                     self._acks.append(msg)
