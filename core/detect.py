@@ -86,7 +86,7 @@ class DetectorConfig:
     smooth_mode : {"2d", "range"}, default "2d"
         "2d": ``smooth_px`` x ``smooth_px`` (range x beams) as in the paper; "range": along
         range only (``smooth_px`` x 1), about half the cost.
-    threshold : float, default 105
+    threshold : float, default 115
         Intensity a smoothed bin must exceed to count as a return, [0, 255].
     min_range_m : float, default 0.6
         Returns nearer than this (bin centre) are dropped (vehicle body, ring-down), [0, 100] m.
@@ -119,7 +119,7 @@ class DetectorConfig:
 
     smooth_px: int = 7
     smooth_mode: str = "2d"
-    threshold: float = 105.0
+    threshold: float = 115.0
     min_range_m: float = 0.6
     max_range_m: float | None = None
     beam_limit_deg: float | None = None
@@ -272,7 +272,6 @@ def _check_frame(frame: SonarFrame) -> None:
 
 
 SEARCH_CHUNK_BINS = 256
-RANSAC_IRLS_ITERS = 3
 
 
 def _first_crossings(beam_major: np.ndarray, cfg: DetectorConfig
@@ -513,16 +512,6 @@ def fit_ransac(pts: np.ndarray, tol: float, iters: int, rng: np.random.Generator
             break
         mask = m2
         n, cc = tls_line(p[mask])
-    # Tukey-biweight IRLS on the consensus set (c = tol): the first-return noise is skewed
-    # (speckle triggers early), so down-weighting the tails moves the line to the edge's mode
-    q = p[mask]
-    for _ in range(RANSAC_IRLS_ITERS):
-        u = (q @ n - cc) / tol
-        w = np.clip(1.0 - u * u, 0.0, None) ** 2
-        if w.sum() <= 1e-9 or np.count_nonzero(w) < 2:
-            break
-        n, cc = tls_line(q, w)
-    mask = np.abs(p @ n - cc) < tol
     return n, cc, mask
 
 

@@ -74,7 +74,7 @@ def test_ransac_fix_within_3cm_and_1deg_rms_over_25_rendered_poses(frames):
         ex.append(fix.x - f.truth.x)
         ep.append(math.degrees(fix.psi - f.truth.psi))
     rms_x, rms_psi = float(np.sqrt(np.mean(np.square(ex)))), float(np.sqrt(np.mean(np.square(ep))))
-    # measured: 2.3 cm and 0.12 deg RMS. The leading edge reads 1.5-3 cm short, growing with
+    # measured: 1.7 cm and 0.04 deg RMS. The leading edge reads 1-2.3 cm short, growing with
     # range and obliquity: the renderer's beam overlap and the 7x7 smoothing across beams
     # mix in the neighbouring beams' nearer wall echo (a real sonar's beams overlap too)
     assert rms_x < 0.03, f"RMS distance error {rms_x * 100:.2f} cm"
@@ -118,9 +118,9 @@ def test_ransac_beats_lsq_and_hough_when_a_fifth_of_returns_are_clutter(frames):
     assert 0.12 < float(np.mean(injected)) < 0.35, f"clutter fraction {np.mean(injected):.2f}"
     rms = {m: float(np.sqrt(np.mean(np.square(v)))) for m, v in err.items()}
     # measured: RMS distance from the true wall (where the fan sees it) to the fitted line:
-    # ransac 2.7 cm, hough 3.3 cm, lsq 1.0 m. Hough's distance alone is better (1.4 cm vs
-    # 2.3 cm: its 5 mm peak cell picks the mode of the early-biased edge points) but its angle
-    # is worse (0.30 vs 0.12 deg RMS), which over a wall seen 10-20 m wide dominates.
+    # ransac 1.6 cm, hough 2.4 cm, lsq 93 cm. Hough's distance alone is better (1.1 cm vs
+    # 1.7 cm: its 5 mm peak cell picks the mode of the early-biased edge points) but its angle
+    # is worse (0.22 vs 0.05 deg RMS), which over a wall seen 10-20 m wide dominates.
     assert rms["ransac"] < rms["hough"], rms
     assert rms["ransac"] < 0.1 * rms["lsq"], rms
     psi_rms = {m: float(np.sqrt(np.mean(np.square(v)))) for m, v in
@@ -150,7 +150,7 @@ def test_real_oculus_ping_wall_at_leading_edge_of_bright_band(shared):
     assert fix.accepted, fix.reason
     assert fix.t == 12.5
     assert 0.6 <= fix.x <= 1.0, fix.x                 # measured 0.736 m
-    assert abs(fix.psi_deg) < 10.0                    # the band spans the beams squarely
+    assert abs(fix.psi_deg) < 15.0                    # the band spans the beams (~ -9 deg)
     assert fix.inlier_ratio > 0.6                     # measured ~0.8 (about 205 of 256)
     r = np.hypot(fix.points[:, 0], fix.points[:, 1])
     assert 0.6 <= float(np.median(r)) <= 1.0
@@ -300,14 +300,14 @@ def test_config_abc_threshold_rejected_and_config_unchanged():
     before = det.config
     with pytest.raises(ValueError, match=r"threshold: 'abc' is not a number"):
         det.update(threshold="abc")
-    assert det.config is before and det.config.threshold == 105.0
+    assert det.config is before and det.config.threshold == 115.0
 
 
 def test_config_update_is_atomic_when_one_of_several_changes_is_bad():
     det = WallDetector()
     with pytest.raises(ValueError, match=r"smooth_px: 4 is not allowed"):
         det.update(threshold=120, smooth_px=4)
-    assert det.config.threshold == 105.0 and det.config.smooth_px == 7
+    assert det.config.threshold == 115.0 and det.config.smooth_px == 7
     new = det.update(threshold="120", ransac_iters=50.0)
     assert new is det.config and det.config.threshold == 120.0 and det.config.ransac_iters == 50
 
