@@ -16,8 +16,8 @@ core binds two sockets:
 
   Consoles subscribe with one SUB socket per topic, each with ``ZMQ_CONFLATE``: the ZMQ I/O
   thread keeps only the newest message, so a slow console always reads the latest value and
-  never makes the core queue. The PUB socket has a small send high-water mark and drops
-  rather than blocks, so no console can stall the core.
+  never makes the core queue. The PUB socket conflates too (per subscriber pipe, newest
+  kept) and sends without blocking, so no console can stall the core or see a backlog.
 * ``PORT + 1``: a ROUTER socket for commands. A console's DEALER sends
   ``{"id": N, "op": ..., ...}`` as JSON; the core answers each with its ack dict plus the same
   ``id``. A console whose command times out throws its socket away (lazy-pirate), and the
@@ -328,7 +328,9 @@ class CoreServer:
             self._router = self._ctx.socket(zmq.ROUTER)
             for s in (self._pub, self._router):
                 s.setsockopt(zmq.LINGER, 0)
-            self._pub.setsockopt(zmq.SNDHWM, 4)
+            # per subscriber pipe keep only the newest message: a console that cannot keep
+            # up gets the latest snapshot, never a backlog, and sends never block
+            self._pub.setsockopt(zmq.CONFLATE, 1)
             if authkey:
                 from zmq.auth.thread import ThreadAuthenticator
                 pub, sec = curve_keys(authkey, "server")

@@ -1,0 +1,205 @@
+"""The console <-> core channel over real ZMQ sockets on loopback TCP."""
+from __future__ import annotations
+
+import json
+import os
+import threading
+import time
+
+import numpy as np
+import pytest
+import zmq
+
+from core.channel import (ChannelError, CommandTimeout, CoreClient, CoreServer, decode_frame,
+                          encode_frame, parse_address, read_authkey)
+from core.server import apply_defaults, free_port_pair, load_defaults
+
+
+def _wait(pred, timeout=5.0, step=0.02):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        v = pred()
+        if v:
+            return v
+        time.sleep(step)
+    return None
+
+
+class _Serving:
+    """A server thread publishing a counter and answering commands, for the client side."""
+
+    def __init__(self, server: CoreServer):
+        self.server = server
+        self.calls: list[dict] = []
+        self.stop = threading.Event()
+        self.seq = 0
+        self.th = threading.Thread(target=self._run, daemon=True)
+        self.th.start()
+
+    def _handler(self, cmd):
+        self.calls.append(cmd)
+        return {"ok": True, "op": cmd["op"], "applied": cmd.get("value")}
+
+    def _run(self):
+        while not self.stop.is_set():
+            self.seq += 1
+            self.server.publish_telemetry({"t": self.seq * 0.1, "seq": self.seq})
+            self.server.serve_commands(self._handler, timeout_s=0.02)
+
+    def close(self):
+        self.stop.set()
+        self.th.join(2)
+        self.server.close()
+
+
+def test_slow_consumer_reads_only_the_newest_of_20000_snapshots():
+    port = free_port_pair()
+    srv = CoreServer(f"tcp://127.0.0.1:{port}")
+    cli = CoreClient(f"tcp://127.0.0.1:{port}")
+    try:
+        assert _wait(lambda: (srv.publish_telemetry({"seq": -1}), cli.poll_telemetry())[1], 5)
+        pad = "x" * 4000  # ~4 kB per snapshot: 80 MB in all, far beyond every socket buffer
+        n0 = srv.telemetry_sent
+        for i in range(20000):  # the consumer reads nothing meanwhile; a blocking send would hang here
+            srv.publish_telemetry({"seq": i, "pad": pad})
+        assert srv.telemetry_sent - n0 == 20000
+        time.sleep(0.3)
+        srv.publish_telemetry({"seq": 20000, "pad": pad})
+        time.sleep(0.3)
+        first = cli.poll_telemetry()
+        assert first is not None and first["seq"] == 20000  # the newest, not the oldest queued
+        assert cli.poll_telemetry() is None  # and nothing else waits behind it
+    finally:
+        cli.close()
+        srv.close()
+
+
+def test_frames_and_telemetry_conflate_separately():
+    port = free_port_pair()
+    srv = CoreServer(f"tcp://127.0.0.1:{port}")
+    cli = CoreClient(f"tcp://127.0.0.1:{port}")
+    try:
+        img = np.zeros((100, 64), np.uint8)
+        assert _wait(lambda: (srv.publish_telemetry({"seq": 0}), cli.poll_telemetry())[1], 5)
+        for fid in (1, 2, 3):
+            srv.publish_frame(encode_frame(fid, fid * 0.5, img, np.linspace(-1, 1, 64), 0.3, 0.02))
+        for i in range(50):  # telemetry after the frames must not push the last frame out
+            srv.publish_telemetry({"seq": i})
+        time.sleep(0.3)
+        f = cli.poll_frame()
+        assert f is not None and f.frame_id == 3
+        assert cli.poll_telemetry()["seq"] == 49
+    finally:
+        cli.close()
+        srv.close()
+
+
+def test_frame_downsampled_to_400_bins_by_block_max_keeps_points_and_mask():
+    img = np.zeros((1000, 512), np.uint8)
+    img[501, 301] = 200  # one bright bin survives a 3 x 2 block maximum
+    bearings = np.linspace(-np.pi / 3, np.pi / 3, 512)
+    pts = np.array([[2.5, 0.1], [2.6, -0.2], [4.0, 1.0]])
+    mask = np.array([True, True, False])
+    f = decode_frame(encode_frame(7, 12.5, img, bearings, 0.3, 0.008, pts, mask, {"x": 2.5}))
+    assert f.image.shape == (333, 256) and f.image.dtype == np.uint8
+    assert f.image[501 // 3, 301 // 2] == 200 and int(f.image.sum()) == 200
+    assert f.bin_m == pytest.approx(0.024)
+    assert f.bearings[0] == pytest.approx((bearings[0] + bearings[1]) / 2)
+    np.testing.assert_allclose(f.points, pts)
+    assert f.inliers.tolist() == [True, True, False]
+    assert f.fix == {"x": 2.5} and f.frame_id == 7 and f.t == 12.5
+
+
+def test_frame_with_mismatched_inlier_mask_is_refused():
+    with pytest.raises(ValueError, match="inlier mask has 2 entries for 3 points"):
+        encode_frame(1, 0.0, np.zeros((10, 10), np.uint8), np.zeros(10), 0.3, 0.02,
+                     np.zeros((3, 2)), np.zeros(2, bool))
+
+
+def test_command_ack_matches_and_bad_json_gets_an_error_ack():
+    port = free_port_pair()
+    s = _Serving(CoreServer(f"tcp://127.0.0.1:{port}"))
+    cli = CoreClient(f"tcp://127.0.0.1:{port}")
+    raw = cli._ctx.socket(zmq.DEALER)
+    try:
+        ack = cli.command({"op": "set", "key": "kx", "value": 0.9}, timeout_s=3)
+        assert ack == {"ok": True, "op": "set", "applied": 0.9}
+        raw.connect(f"tcp://127.0.0.1:{port + 1}")
+        raw.send_multipart([b"", b"{not json"])
+        assert raw.poll(3000)
+        bad = json.loads(raw.recv_multipart()[-1])
+        assert bad["ok"] is False and "not JSON" in bad["error"]
+        raw.send_multipart([b"", b'["op", "arm"]'])
+        assert raw.poll(3000)
+        assert "JSON object with a string 'op'" in json.loads(raw.recv_multipart()[-1])["error"]
+        assert [c["op"] for c in s.calls] == ["set"]  # the malformed ones never reached the handler
+    finally:
+        raw.close(0)
+        cli.close()
+        s.close()
+
+
+def test_non_loopback_listen_without_authkey_is_refused():
+    with pytest.raises(ChannelError, match="not loopback.*authkey"):
+        CoreServer(f"tcp://0.0.0.0:{free_port_pair()}")
+
+
+def test_unauthenticated_and_wrong_key_clients_refused_on_non_loopback_listen():
+    key = b"tank-trial-secret-0123456789"
+    port = free_port_pair()
+    s = _Serving(CoreServer(f"tcp://0.0.0.0:{port}", authkey=key))
+    good = CoreClient(f"tcp://127.0.0.1:{port}", authkey=key)
+    nokey = CoreClient(f"tcp://127.0.0.1:{port}")
+    wrong = CoreClient(f"tcp://127.0.0.1:{port}", authkey=b"some-other-secret-987654321")
+    try:
+        assert _wait(good.poll_telemetry, 5) is not None
+        assert good.command({"op": "arm"}, timeout_s=3)["ok"] is True
+        time.sleep(0.5)  # the server keeps publishing; neither outsider reads a byte of it
+        for outsider in (nokey, wrong):
+            assert outsider.poll_telemetry() is None
+            with pytest.raises(CommandTimeout):
+                outsider.command({"op": "stop"}, timeout_s=0.5)
+        assert [c["op"] for c in s.calls] == ["arm"]  # no outsider command got through
+    finally:
+        for c in (good, nokey, wrong):
+            c.close()
+        s.close()
+
+
+def test_authkey_file_short_or_group_readable_is_refused(tmp_path):
+    short = tmp_path / "short.key"
+    short.write_text("abc\n")
+    os.chmod(short, 0o600)
+    with pytest.raises(ChannelError, match="3 bytes, need at least 16"):
+        read_authkey(short)
+    loose = tmp_path / "loose.key"
+    loose.write_text("0123456789abcdef0123")
+    os.chmod(loose, 0o644)
+    with pytest.raises(ChannelError, match="readable by group/others"):
+        read_authkey(loose)
+    os.chmod(loose, 0o600)
+    assert read_authkey(loose) == b"0123456789abcdef0123"
+
+
+@pytest.mark.parametrize("text, msg", [("tcp://host", "expected HOST:PORT"),
+                                       ("udp://1.2.3.4:5", "only tcp://"),
+                                       ("1.2.3.4:abc", "'abc' is not a number"),
+                                       ("1.2.3.4:65535", "outside 1..65534")])
+def test_bad_address_named(text, msg):
+    with pytest.raises(ChannelError, match=msg):
+        parse_address(text)
+
+
+def test_defaults_file_overrides_scenario_and_bad_key_changes_nothing(tmp_path):
+    from core.engine import EngineConfig
+    f = tmp_path / "defaults.toml"
+    f.write_text("[setpoint]\nx_d = 3.0\npsi_d_deg = 5.0\n[gains]\nkx = 0.9\n")
+    cfg = apply_defaults(EngineConfig(), load_defaults(f), str(f))
+    assert cfg.setpoint.x_d == 3.0 and cfg.setpoint.psi_d_deg == pytest.approx(5.0)
+    assert cfg.gains.kx == 0.9 and cfg.gains.kz == 0.5
+    f.write_text("[setpoint]\nx_d = 3.0\n[gains]\nkq = 1.0\n")
+    with pytest.raises(ValueError, match=r"defaults\.toml.*kq"):
+        apply_defaults(EngineConfig(), load_defaults(f), str(f))
+    f.write_text("[gainz]\nkx = 1\n")
+    with pytest.raises(ValueError, match="unknown table"):
+        load_defaults(f)
