@@ -14,13 +14,14 @@ DVL            5 Hz      Teledyne RDI Explorer-like bottom track: body velocity 
                          the unit) or with probability ``dvl_dropout`` per ping (default 0).
 gyro           100 Hz    KVH DSP-3000-like yaw rate (body z, clockwise positive): white noise
                          1.94e-4 rad/s per sample (angle random walk 0.0667 deg/sqrt(h) at
-                         100 Hz), constant turn-on bias (mean ``gyro_bias`` 0, spread 1 deg/h
+                         100 Hz) on the rate averaged since the previous output (R mode),
+                         constant turn-on bias (mean ``gyro_bias`` 0, spread 1 deg/h
                          = 4.85e-6 rad/s) plus a slow random walk 1e-7 rad/s/sqrt(s) (~1 deg/h
                          after an hour); optional Earth rate about body z (latitude 0: none;
                          -Omega sin(lat) when level, -6.0e-5 rad/s at 55.9 N).
 attitude       20 Hz     AHRS roll/pitch/yaw: white noise 0.1 deg roll and pitch, 0.5 deg yaw.
 depth          10 Hz     Keller Series 33X-like: depth of the sensor (default at CO), white
-                         noise 2 mm.
+                         noise 2 mm; optionally the wave dynamic pressure (off by default).
 =============  ========  =====================================================================
 
 Timing: the suite is called every physics tick with the true state. Each sensor fires at
@@ -94,6 +95,10 @@ class SensorConfig:
         Depth white noise, m (0.002).
     depth_mount : tuple[float, float, float]
         Pressure port position in the body frame from CO, m ((0, 0, 0)).
+    depth_wave_pressure : bool
+        Add the linear-wave dynamic pressure under the world's waves to the reading,
+        ``sum a cosh(k (h - z)) / cosh(k h) cos(chi)`` in metres of water (False). Needs a
+        deterministic field (RegularWave, seeded JonswapSea or realised WaveComponents).
     """
 
     dvl_rate_hz: float = 5.0
@@ -115,6 +120,7 @@ class SensorConfig:
     depth_rate_hz: float = 10.0
     depth_sigma: float = 0.002
     depth_mount: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    depth_wave_pressure: bool = False
 
     def __post_init__(self) -> None:
         def bad(name: str, why: str) -> ValueError:
@@ -130,6 +136,10 @@ class SensorConfig:
                 if len(vec) != 3 or not all(math.isfinite(x) for x in vec) or isinstance(v, (str, bytes)):
                     raise bad(f.name, "must be three finite numbers (x, y, z) in m")
                 object.__setattr__(self, f.name, vec)
+                continue
+            if f.name == "depth_wave_pressure":
+                if not isinstance(v, (bool, np.bool_)):
+                    raise bad(f.name, "must be true or false")
                 continue
             if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
                 raise bad(f.name, "is not a number")
@@ -251,6 +261,9 @@ class SensorSuite:
         self._gyro_walk = cfg.gyro_bias_walk * math.sqrt(self._sched["gyro"].period_ms / 1000.0)
         self._dvl_mount = cfg.dvl_mount
         self._depth_mount = cfg.depth_mount
+        self._gyro_last_r: float | None = None
+        self._waves_key: Any = None
+        self._waves: Any = None
         self._prev: tuple[int, list[float], list[float]] | None = None
 
     # ------------------------------------------------------------------ public
@@ -339,7 +352,11 @@ class SensorSuite:
                          altitude=altitude + cfg.dvl_altitude_sigma * noise[3])
 
     def _gyro(self, t: float, eta: list[float], nu: list[float], world: World) -> GyroSample:
-        """Yaw rate r + bias (random walk) + Earth rate about body z + white noise."""
+        """Yaw rate + bias (random walk) + Earth rate about body z + white noise.
+
+        The DSP-3000 in R mode outputs the rate averaged since its previous output: the
+        true part is the trapezoid (r(t - T) + r(t)) / 2 (r(t) for the first sample).
+        """
         cfg = self.config
         w = self._noise["gyro"].next()
         self.gyro_bias += self._gyro_walk * w[1]
@@ -347,7 +364,9 @@ class SensorSuite:
         phi, theta, psi = eta[3], eta[4], eta[5]
         r02 = math.sin(psi) * math.sin(phi) + math.cos(psi) * math.cos(phi) * math.sin(theta)
         earth = self._earth_n * r02 - self._earth_z * math.cos(theta) * math.cos(phi)
-        r = nu[5] + self.gyro_bias + earth + cfg.gyro_sigma * w[0]
+        r_true = nu[5] if self._gyro_last_r is None else 0.5 * (self._gyro_last_r + nu[5])
+        self._gyro_last_r = nu[5]
+        r = r_true + self.gyro_bias + earth + cfg.gyro_sigma * w[0]
         return GyroSample(t, r, valid=True)
 
     def _attitude(self, t: float, eta: list[float], nu: list[float], world: World) -> AttitudeSample:
@@ -365,4 +384,26 @@ class SensorSuite:
         r_p = self._depth_mount
         z = eta[2] + (-math.sin(theta) * r_p[0] + math.cos(theta) * math.sin(phi) * r_p[1]
                       + math.cos(theta) * math.cos(phi) * r_p[2])
+        if cfg.depth_wave_pressure and world.waves is not None:
+            z += self._wave_pressure_head(t, eta, z, world)
         return DepthSample(t, z + cfg.depth_sigma * w)
+
+    def _wave_pressure_head(self, t: float, eta: list[float], z: float, world: World) -> float:
+        """Linear-wave dynamic pressure / (rho g) at the port, m (Airy, finite depth)."""
+        if self._waves_key is not world.waves:
+            waves = world.waves
+            try:
+                comps = waves.realise(None) if hasattr(waves, "realise") else waves
+            except ValueError as e:
+                raise ValueError(f"SensorConfig.depth_wave_pressure: {e}") from None
+            self._waves_key, self._waves = waves, comps
+        c = self._waves
+        if len(c.amp) == 0:
+            return 0.0
+        zz = max(z, 0.0)
+        h = float(c.depth_m)
+        xh = eta[0] * np.cos(c.beta) + eta[1] * np.sin(c.beta)
+        chi = c.k * xh + c.phase - c.omega * t
+        # cosh(k (h - z)) / cosh(k h), overflow-free
+        f = (np.exp(-c.k * zz) + np.exp(-c.k * (2.0 * h - zz))) / (1.0 + np.exp(-2.0 * c.k * h))
+        return float(np.sum(c.amp * f * np.cos(chi)))

@@ -82,7 +82,9 @@ def test_substepped_samples_interpolate_the_state():
     dep = of(s, DepthSample)
     assert np.allclose([d.z for d in dep], [0.5 + 0.1 * d.t for d in dep], atol=1e-12)
     gy = of(s, GyroSample)
-    assert np.allclose([g.r for g in gy], [0.05 * g.t for g in gy], atol=1e-12)
+    # R mode: the rate averaged over the previous 10 ms = r at t - 5 ms for a ramp
+    assert gy[0].r == 0.0
+    assert np.allclose([g.r for g in gy[1:]], [0.05 * (g.t - 0.005) for g in gy[1:]], atol=1e-12)
 
 
 def test_yaw_interpolation_wraps_across_pi():
@@ -208,7 +210,7 @@ def test_each_sensor_has_its_own_stream_so_changing_one_leaves_the_others_alone(
     ("dvl_rate_hz", -1.0), ("dvl_rate_hz", 3.0), ("gyro_rate_hz", 2000.0), ("gyro_sigma", -1e-4),
     ("dvl_dropout", 1.2), ("dvl_sigma", float("nan")), ("depth_sigma", "2 mm"),
     ("dvl_mount", (0.1, 0.2)), ("depth_mount", "abc"), ("latitude_deg", 91.0),
-    ("dvl_max_altitude", 0.2), ("attitude_rate_hz", True),
+    ("dvl_max_altitude", 0.2), ("attitude_rate_hz", True), ("depth_wave_pressure", 1),
 ])
 def test_bad_sensor_config_raises_value_error_naming_the_field(field, value):
     with pytest.raises(ValueError, match=field):
@@ -233,3 +235,21 @@ def test_bad_state_or_time_is_rejected():
         suite.sample(0.5, ETA0, np.zeros(6), WORLD)
     with pytest.raises(ValueError, match="rng"):
         SensorSuite(None, 3)
+
+
+def test_depth_sees_wave_pressure_decaying_with_depth_when_enabled():
+    from sim.waves import medium
+    waves = medium()                                   # H 0.15 m, T 1.5 s
+    comps = waves.realise(None)
+    k, a = float(comps.k[0]), float(comps.amp[0])
+    cfg = SensorConfig(depth_sigma=0.0, depth_wave_pressure=True)
+    world = World(floor_depth=4.0, waves=waves)
+    eta = np.array([0.0, 0.0, 0.75, 0.0, 0.0, 0.0])
+    dep = np.array([d.z for d in of(run(SensorSuite(cfg, np.random.default_rng(20)), 3.0, eta=eta,
+                                        world=world), DepthSample)]) - 0.75
+    amp = (dep.max() - dep.min()) / 2.0
+    expected = a * math.cosh(k * (4.0 - 0.75)) / math.cosh(k * 4.0)   # ~0.26 x 0.075 m
+    assert amp == pytest.approx(expected, rel=0.05)
+    off = of(run(SensorSuite(SensorConfig(depth_sigma=0.0), np.random.default_rng(20)), 3.0,
+                 eta=eta, world=world), DepthSample)
+    assert all(d.z == 0.75 for d in off)
