@@ -12,9 +12,12 @@ The model follows VEHICLE.md §6. Per frame:
    ``cos(incidence) = |n . d|`` and ``w(e) = sinc^2(0.884 pi sin(e) / BW)`` is the elevation
    pattern (-3 dB at the aperture edges). The transmitted pulse is one bin long: the echo
    of a hit at range ``r`` fills ``[r, r + bin_m]`` and is shared between the two bins it
-   overlaps. Hits are accumulated per (bin, beam) with ``np.bincount``, divided by the
-   number of elevation rays. There is no spreading loss (the sonar's TVG keeps the image
-   about flat in range).
+   overlaps. A ray stands for its slice of the aperture: when that slice spans more than a
+   bin in range (floor, surface at grazing incidence) its echo is spread evenly over the
+   span. Hits are accumulated per (bin, beam) with ``np.add.at`` (the scatter-add that
+   ``np.bincount`` does, without filling a dense float64 image every frame), divided by
+   the number of elevation rays. There is no spreading loss (the sonar's TVG keeps the
+   image about flat in range).
 3. **Fixed returns.** Receiver background (mean ``background_level``), the transducer
    ring-down ``ringdown_level * exp(-3 (r - range_start) / ringdown_length)`` and fixed
    bright bins where the vehicle's own structure is in view (:class:`BodyReturn`).
@@ -22,7 +25,10 @@ The model follows VEHICLE.md §6. Per frame:
    slots), a small bright blob (a fish) nearer than the first hit of its beam.
 5. **Speckle.** The mean intensity is multiplied by Exp(1) (single look: Rayleigh amplitude)
    or Gamma(L, 1/L). Signal and noise add in intensity before the speckle, as for fully
-   developed speckle of a diffuse target in circular Gaussian noise.
+   developed speckle of a diffuse target in circular Gaussian noise. Fast path
+   (``speckle_pool``): bins holding a ray hit get fresh draws every frame; the static
+   part (background, ring-down, body) takes its speckle from a pool of ``4 n_bins n_beams``
+   draws made at start-up, at a random offset per frame.
 6. **Beam overlap** (adjacent beams share ~2/3 of their speckle, as measured on the real
    Oculus ping in ``shared/data/sonar``): a [1, 2, 1] / 4 kernel across beams; optional 5x5
    Gaussian blur (Stonefish); then log 8-bit quantisation over ``[db_min, db_max]`` dB.
