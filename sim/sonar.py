@@ -29,7 +29,9 @@ The model follows VEHICLE.md §6. Per frame:
    (``speckle_pool``): bins holding a ray hit get fresh draws every frame; the static
    part (background, ring-down, body) takes its speckle from a pool of ``4 n_bins n_beams``
    draws made at start-up, at a random offset per frame.
-6. **Beam overlap** (adjacent beams share ~2/3 of their speckle, as measured on the real
+6. **Sidelobes** (optional): each beam of a range bin picks up ``sidelobe_level`` x the
+   bin's summed echo over all beams (arcs across the fan at bright walls).
+7. **Beam overlap** (adjacent beams share ~2/3 of their speckle, as measured on the real
    Oculus ping in ``shared/data/sonar``): a [1, 2, 1] / 4 kernel across beams; optional 5x5
    Gaussian blur (Stonefish); then log 8-bit quantisation over ``[db_min, db_max]`` dB.
 
@@ -142,6 +144,10 @@ class SonarConfig:
         Clutter slots per frame (3).
     fish_level : float
         Mean peak intensity of a fish (0.3, about -5 dB re a wall).
+    sidelobe_level : float
+        Azimuth sidelobe leakage (0: off): every beam of a range bin receives this fraction
+        of the summed echo of all beams in that bin, so bright walls draw faint arcs across
+        the fan ("azimuth streaks"). 3e-4 (-35 dB) gives visible arcs at a square-on wall.
     beam_overlap : bool
         Share speckle between adjacent beams with a [1, 2, 1] / 4 kernel (True).
     blur : bool
@@ -175,6 +181,7 @@ class SonarConfig:
     fish_probability: float = 0.05
     max_fish: int = 3
     fish_level: float = 0.3
+    sidelobe_level: float = 0.0
     beam_overlap: bool = True
     blur: bool = False
     db_min: float = -38.0
@@ -229,7 +236,8 @@ class SonarConfig:
             raise bad("cos_exponent", "must be >= 0")
         if self.reference_range <= 0.0:
             raise bad("reference_range", "must be > 0 m")
-        for name in ("floor_reflectivity", "surface_reflectivity", "ringdown_level", "fish_level"):
+        for name in ("floor_reflectivity", "surface_reflectivity", "ringdown_level", "fish_level",
+                     "sidelobe_level"):
             if getattr(self, name) < 0.0:
                 raise bad(name, "must be >= 0")
         if not 0 <= self.speckle_looks <= 64:
@@ -583,6 +591,22 @@ class SonarRenderer:
             out.append((slice(k0, k1), slice(b0, b1), (level * np.outer(gk, gb)).astype(np.float32)))
         return out
 
+    def _sidelobes(self, idx: np.ndarray, val: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+        """Azimuth sidelobe leakage: every beam sees ``sidelobe_level`` x the row's echo sum.
+
+        Returns
+        -------
+        (rows, level) or None
+            Range rows with signal, shape (m,), and the intensity to add to every beam of
+            each, shape (m,), float32; None when ``sidelobe_level`` is 0.
+        """
+        eps = self.config.sidelobe_level
+        if eps == 0.0 or idx.size == 0:
+            return None
+        row_sum = np.bincount(idx // self.n_beams, val, minlength=self.n_bins)
+        rows = np.flatnonzero(row_sum)
+        return rows, (eps * row_sum[rows]).astype(np.float32)
+
     # ----------------------------------------------------------------- render
     def mean_image(self, eta_sonar: np.ndarray, world: World) -> np.ndarray:
         """Mean intensity (no speckle, no clutter), shape (n_bins, n_beams), float32, linear.
@@ -594,6 +618,9 @@ class SonarRenderer:
         idx, val = self._deposits(*self._hits(eta[:3], R @ self._dirs, R @ self._ddirs, world))
         mean = self._static.copy()
         np.add.at(mean.reshape(-1), idx, val)
+        leak = self._sidelobes(idx, val)
+        if leak is not None:
+            mean[leak[0]] += leak[1][:, None]
         return mean
 
     @staticmethod
@@ -633,6 +660,7 @@ class SonarRenderer:
         t_hit, strength, span = self._hits(p, R @ self._dirs, R @ self._ddirs, world)
         idx, val = self._deposits(t_hit, strength, span)
         fish = self._fish(t_hit)
+        leak = self._sidelobes(idx, val)
         inten = self._inten
         if self._pool is not None:
             # pool speckle on the static part, fresh speckle on the (sparse) hit bins
@@ -650,12 +678,16 @@ class SonarRenderer:
             sig[idx] = 0.0
             for rows, cols, patch in fish:
                 inten[rows, cols] += patch * speck.reshape(nr, nb)[rows, cols]
+            if leak is not None:
+                inten[leak[0]] += leak[1][:, None] * speck.reshape(nr, nb)[leak[0]]
         else:
             mean = self._mean
             np.copyto(mean, self._static)
             np.add.at(mean.reshape(-1), idx, val)
             for rows, cols, patch in fish:
                 mean[rows, cols] += patch
+            if leak is not None:
+                mean[leak[0]] += leak[1][:, None]
             if cfg.speckle_looks == 0:
                 np.copyto(inten, mean)
             else:

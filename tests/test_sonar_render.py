@@ -392,3 +392,16 @@ def test_blur_and_multilook_speckle_smooth_the_background(kw):
         bg = f.image[(f.bin_ranges() > 1.0) & (f.bin_ranges() < 3.0)].astype(float)
         sd.append(bg.std())
     assert sd[1] < 0.7 * sd[0], sd
+
+
+def test_sidelobes_draw_an_arc_at_the_wall_range_across_the_fan():
+    world = World(walls=(Wall((3.0, 0.0), 0.0),))
+    rows = lambda f: np.abs(f.bin_ranges() - 3.01) < 0.02            # noqa: E731
+    side = lambda f: np.abs(np.degrees(f.bearings)) > 45.0           # wall there at > 4.2 m  # noqa: E731
+    levels = []
+    for eps in (0.0, 3e-4):
+        f = SonarRenderer(quiet(sidelobe_level=eps), np.random.default_rng(19)).render(0.0, pose(), world)
+        levels.append(f.image[rows(f)][:, side(f)].mean())
+    assert levels[1] - levels[0] > 30, levels
+    with pytest.raises(ValueError, match="sidelobe_level"):
+        SonarConfig(sidelobe_level=-1e-3)
