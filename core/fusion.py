@@ -124,6 +124,11 @@ def trapezoid_step(x: float, psi: float, dt: float, r0: float, r1: float,
     return x + 0.5 * dt * (xdot0 + xdot1), psi + 0.5 * dt * (r0 + r1)
 
 
+def _wrap(a: float) -> float:
+    """Wrap an angle to [-pi, pi), rad (the state itself is integrated unwrapped)."""
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
 class _Inputs(NamedTuple):
     v1: tuple[float, float, float]   # sonar-point body velocity, m/s
     r: float                         # yaw rate, rad/s
@@ -298,7 +303,8 @@ class WallEstimator:
         inp = tick.inp
         ydot = (along_wall_rate(tick.psi, inp.phi, inp.theta, np.asarray(inp.v1))
                 if math.isfinite(tick.psi) else math.nan)
-        return Estimate(t=t, x=tick.x, psi=tick.psi, z=z, ydot=ydot, u=uvw[0], v=uvw[1],
+        psi = _wrap(tick.psi) if math.isfinite(tick.psi) else tick.psi
+        return Estimate(t=t, x=tick.x, psi=psi, z=z, ydot=ydot, u=uvw[0], v=uvw[1],
                         w=uvw[2], r=inp.r, phi=inp.phi, theta=inp.theta, fix_age_s=age,
                         valid=status == "ok", status=status)
 
@@ -377,16 +383,16 @@ class WallEstimator:
         last = ticks[-1]
         if t >= last.t:
             dt = t - last.t
-            return last.x + dt * last.xdot, last.psi + dt * last.inp.r
+            return last.x + dt * last.xdot, _wrap(last.psi + dt * last.inp.r)
         if t <= ticks[0].t:
-            return ticks[0].x, ticks[0].psi
+            return ticks[0].x, _wrap(ticks[0].psi)
         lst = list(ticks)
         k = next(i for i, tk in enumerate(lst) if tk.t >= t)
         a, b = lst[k - 1], lst[k]
         if not (math.isfinite(a.x) and math.isfinite(b.x)):
             return (b.x, b.psi) if math.isfinite(b.x) else (math.nan, math.nan)
         f = (t - a.t) / (b.t - a.t)
-        return a.x + f * (b.x - a.x), a.psi + f * (b.psi - a.psi)
+        return a.x + f * (b.x - a.x), _wrap(a.psi + f * (b.psi - a.psi))
 
     def fix_age(self, t: float) -> float:
         """Time since the capture of the last applied fix, s (inf if none)."""

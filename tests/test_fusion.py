@@ -213,3 +213,16 @@ def test_gyro_timeout_and_old_fix_make_estimate_invalid():
         feed(est, 0.6 + k, 0.0, 0.0, 0.0)
         e = est.propagate(0.6 + k)
     assert not e.valid and e.status.startswith("last fix 6.6 s old")
+
+
+def test_psi_reported_wrapped_after_a_full_turn():
+    est = WallEstimator(max_fix_age_s=100.0)
+    r = 0.5
+    feed(est, 0.0, 0.0, 0.0, r)
+    est.propagate(0.0)
+    est.on_fix(fix(0.0, 3.0, 0.0))
+    for k in range(1, 701):                 # 14 s at 0.5 rad/s = 7 rad
+        feed(est, k * DT, 0.0, 0.0, r)
+        e = est.propagate(k * DT)
+    assert -math.pi <= e.psi < math.pi
+    assert e.psi == pytest.approx(7.0 - 2 * math.pi, abs=1e-9)
