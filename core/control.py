@@ -90,9 +90,23 @@ GAIN_BOUNDS: dict[str, tuple[float, float]] = {
 }
 
 
+#: the paper's §III gains as printed (no units given)
+PAPER_GAINS_PRINTED = {"kx": 0.7, "kz": 0.5, "kpsi": 0.35, "ku": 0.5, "kv": 0.2, "kw": 0.5, "kr": 0.5}
+
+
 @dataclass(frozen=True, slots=True)
 class Gains:
-    """Control gains of eqs. 7 and 8 (paper §III values by default).
+    """Control gains of eqs. 7 and 8, SI.
+
+    Defaults (README "Headless runs and scenarios"): the kinematic gains are the paper's
+    (1/s, unambiguous). The paper prints ku 0.5, kv 0.2, kw 0.5, kr 0.5 without units; read
+    in SI (N s/m) they are ~1 % of this vehicle's own damping (Yv = 15 N s/m), so eq. 8
+    degenerates to pure feed-forward and a 20 % model error passes 1:1 into the sway-velocity
+    error (steady ``e_v = err ydot_d D / (D + k_v)`` = 4.9 mm/s, the whole calm-water budget).
+    Read as normalised-thrust gains (fraction of tau_max per m/s, as a thruster command
+    is) they are ku = 0.5*40 = 20, kv = 0.2*20 = 4, kw = 0.5*40 = 20, kr = 0.5*8 = 4;
+    kv is then raised to 0.5*20 = 10 N s/m like the other three, which brings the
+    model-error bound to 3.3 mm/s.
 
     Attributes
     ----------
@@ -107,10 +121,10 @@ class Gains:
     kx: float = 0.7
     kz: float = 0.5
     kpsi: float = 0.35
-    ku: float = 0.5
-    kv: float = 0.2
-    kw: float = 0.5
-    kr: float = 0.5
+    ku: float = 20.0
+    kv: float = 10.0
+    kw: float = 20.0
+    kr: float = 4.0
 
     def __post_init__(self) -> None:
         for f in fields(self):

@@ -11,7 +11,7 @@ tables or keys, and bad values, raise :class:`ScenarioError` naming the file, ta
             psi_d_deg = 0.0      # deg, wall-relative yaw
             z_d = 0.75           # m, depth of CO
             ydot_d = 0.025       # m/s along the wall
-[gains]     kx = 0.7  kz = 0.5  kpsi = 0.35  ku = 0.5  kv = 0.2  kw = 0.5  kr = 0.5
+[gains]     kx = 0.7  kz = 0.5  kpsi = 0.35  ku = 20  kv = 10  kw = 20  kr = 4   # SI (README)
 [initial]   x = 4.0              # m, sonar-to-wall distance at t = 0
             psi_deg = 25.0       # deg, wall-relative yaw at t = 0
             z = 0.2              # m, depth of CO at t = 0
@@ -64,13 +64,16 @@ z_d = 0.75
 ydot_d = 0.025
 
 [gains]
+# kinematic gains as printed in the paper (1/s)
 kx = 0.7
 kz = 0.5
 kpsi = 0.35
-ku = 0.5
-kv = 0.2
-kw = 0.5
-kr = 0.5
+# the paper's 0.5, 0.2, 0.5, 0.5 read as normalised thrust (x tau_max 40, 20, 40, 8),
+# kv then raised from 4 to 10 N s/m for margin against the 20 % model error (README)
+ku = 20.0
+kv = 10.0
+kw = 20.0
+kr = 4.0
 
 [initial]
 x = 4.0

@@ -12,7 +12,8 @@ from sim.scenario import ScenarioError, initial_pose, load_scenario, parse_scena
 def test_builtin_paper_calm_has_the_papers_figures():
     sc = load_scenario("paper-calm")
     assert (sc.setpoint.x_d, sc.setpoint.psi_d, sc.setpoint.z_d, sc.setpoint.ydot_d) == (2.5, 0.0, 0.75, 0.025)
-    assert sc.gains.as_dict() == {"kx": 0.7, "kz": 0.5, "kpsi": 0.35, "ku": 0.5, "kv": 0.2, "kw": 0.5, "kr": 0.5}
+    # kinematic gains as printed; dynamic gains = printed x tau_max, kv raised 4 -> 10 (README)
+    assert sc.gains.as_dict() == {"kx": 0.7, "kz": 0.5, "kpsi": 0.35, "ku": 20.0, "kv": 10.0, "kw": 20.0, "kr": 4.0}
     assert (sc.x0, sc.psi0_deg, sc.z0, sc.model_error) == (4.0, 25.0, 0.2, 0.2)
     assert sc.sonar["rate_hz"] == 2.0
     assert sc.waves is None
@@ -30,7 +31,7 @@ def test_empty_file_takes_documented_defaults(tmp_path):
     sc = load_scenario(p)
     assert sc.name == "empty"
     assert (sc.duration_s, sc.seed, sc.settle_s) == (120.0, 1, 40.0)
-    assert sc.setpoint.x_d == 2.5 and sc.gains.kx == 0.7 and sc.model_error == 0.2
+    assert sc.setpoint.x_d == 2.5 and sc.gains.kx == 0.7 and sc.gains.kv == 10.0 and sc.model_error == 0.2
     assert sc.sonar == {"rate_hz": 2.0, "range_m": 8.0, "bin_m": 0.02}
     assert sc.current is None and sc.schedule == ()
 
