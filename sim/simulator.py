@@ -37,6 +37,49 @@ from sim.world import World
 RNG_STREAMS = ("waves", "sonar", "navigation", "scatter", "outliers")
 
 
+@dataclasses.dataclass(frozen=True)
+class ThrusterShape:
+    """Static thruster imperfections between the saturated command and the produced thrust.
+
+    Per actuated axis X, Y, Z, N (VEHICLE.md §2, "optional"; §2.2 sweeps thruster gain +-20 %):
+    a command below ``deadband`` x tau_max in magnitude produces nothing; a reverse command
+    produces 1 / ``reverse_ratio`` of its magnitude (propellers are weaker astern); the result
+    is multiplied by ``gain``. The default is the ideal actuator.
+
+    Attributes
+    ----------
+    gain : tuple of 4 float
+        Thrust per unit command, > 0.
+    deadband : tuple of 4 float
+        Fraction of tau_max, in [0, 0.5).
+    reverse_ratio : tuple of 4 float
+        Forward / reverse thrust ratio, >= 1 (1.3 typical).
+    """
+
+    gain: tuple[float, float, float, float] = (1.0, 1.0, 1.0, 1.0)
+    deadband: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+    reverse_ratio: tuple[float, float, float, float] = (1.0, 1.0, 1.0, 1.0)
+
+    def __post_init__(self):
+        for name, lo, hi in (("gain", 0.0, math.inf), ("deadband", 0.0, 0.5),
+                             ("reverse_ratio", 1.0, math.inf)):
+            v = _vec(f"ThrusterShape.{name}", getattr(self, name), 4)
+            ok = (v > lo) if name == "gain" else (v >= lo)
+            if not np.all(ok & (v < hi if hi != math.inf else True)):
+                raise ValueError(f"ThrusterShape.{name}: {tuple(v)} out of range")
+            object.__setattr__(self, name, tuple(float(x) for x in v))
+
+    @property
+    def ideal(self) -> bool:
+        return self == ThrusterShape()
+
+    def apply(self, tau_sat: np.ndarray, tau_max: np.ndarray) -> np.ndarray:
+        """Produced thrust target (before the lag) for a saturated command, shape (4,)."""
+        out = np.where(np.abs(tau_sat) < np.asarray(self.deadband) * tau_max, 0.0, tau_sat)
+        out = np.where(out < 0.0, out / np.asarray(self.reverse_ratio), out)
+        return out * np.asarray(self.gain)
+
+
 def _vec(name: str, v: Any, n: int) -> np.ndarray:
     a = np.asarray(v, dtype=float)
     if a.shape != (n,):
@@ -74,11 +117,14 @@ class Simulator:
     wave_point : str
         Where wave kinematics are evaluated: "mean" (default, low-pass filtered position:
         the linear orbit) or "body" (instantaneous position: adds the Stokes drift).
+    thrusters : ThrusterShape or None
+        Gain, deadband and forward/reverse asymmetry of the thrusters (None: ideal).
     """
 
     def __init__(self, params: dict, world: World, eta0, nu0, seed: int,
                  sensors_config: Any = None, sonar_config: Any = None, dt: float | None = None,
-                 thruster_lag: bool = True, lever_arm=SONAR_LEVER_ARM, wave_point: str = "mean"):
+                 thruster_lag: bool = True, lever_arm=SONAR_LEVER_ARM, wave_point: str = "mean",
+                 thrusters: ThrusterShape | None = None):
         if not isinstance(world, World):
             raise ValueError(f"world: expected sim.world.World, got {type(world).__name__}")
         if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
@@ -109,6 +155,10 @@ class Simulator:
         self.dt = self._model.dt
         self.dt_ms = self._model.dt_ms
         self._tau_max = np.asarray(self.params["tau_max"], dtype=float)
+        if thrusters is not None and not isinstance(thrusters, ThrusterShape):
+            raise ValueError(f"thrusters: expected ThrusterShape, got {type(thrusters).__name__}")
+        self.thrusters = thrusters or ThrusterShape()
+        self._thr_ideal = self.thrusters.ideal
         self._tau_cmd = np.zeros(4)
         self._armed = False
         self.saturated = np.zeros(4, dtype=bool)
@@ -193,6 +243,12 @@ class Simulator:
     @property
     def tau_command(self) -> np.ndarray:
         """Held command after saturation and the arm state, X, Y, Z, N, shape (4,)."""
+        return self._tau_cmd.copy()
+
+    @property
+    def thrust_target(self) -> np.ndarray:
+        """What the thrusters are driven towards (command through :class:`ThrusterShape`),
+        before the lag, shape (4,)."""
         return self._model.tau6[list(ACTUATED)].copy()
 
     def sonar_pose(self) -> np.ndarray:
@@ -236,7 +292,8 @@ class Simulator:
     def set_tau(self, tau4) -> None:
         """Set the X, Y, Z (N), N (N m) command, held from the next tick.
 
-        Saturated per axis to ``tau_max`` before integration; ignored (zero) while disarmed.
+        Saturated per axis to ``tau_max`` before integration, then shaped by
+        :attr:`thrusters`; ignored (zero) while disarmed.
 
         Raises
         ------
@@ -252,7 +309,7 @@ class Simulator:
         self.saturated = np.abs(tau) > self._tau_max
         self._tau_cmd[:] = sat
         tau6 = np.zeros(6)
-        tau6[list(ACTUATED)] = sat
+        tau6[list(ACTUATED)] = sat if self._thr_ideal else self.thrusters.apply(sat, self._tau_max)
         self._model.set_command(tau6)
 
     # ------------------------------------------------------------------ stepping

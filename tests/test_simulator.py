@@ -294,3 +294,21 @@ def test_wave_depth_differing_from_floor_depth_is_warned():
     world = World((Wall((3.0, 0.0), 0.0),), 10.0, waves=medium())  # medium(): 4 m water
     with pytest.warns(UserWarning, match="depth 4 m but world.floor_depth is 10 m"):
         Simulator(DEFAULT_PARAMS, world, ETA0, np.zeros(6), 1, sensors_config=False, sonar_config=False)
+
+
+def test_thruster_shape_deadband_reverse_ratio_and_gain():
+    from sim.simulator import ThrusterShape
+    shape = ThrusterShape(gain=(0.8, 1.0, 1.0, 1.2), deadband=(0.05, 0.05, 0.0, 0.0),
+                          reverse_ratio=(1.3, 1.0, 1.0, 1.0))
+    s = Simulator(DEFAULT_PARAMS, WALL_WORLD, ETA0, np.zeros(6), 1, sensors_config=False,
+                  sonar_config=False, thrusters=shape)
+    s.arm()
+    s.set_tau([-13.0, 0.9, 5.0, 100.0])  # Y inside the 5 % deadband (1 N), N saturates at 8
+    assert np.allclose(s.tau_command, [-13.0, 0.9, 5.0, 8.0])
+    assert np.allclose(s.thrust_target, [-13.0 / 1.3 * 0.8, 0.0, 5.0, 9.6])
+    s.step(300)  # 3 s = 20 lag time constants
+    assert np.allclose(s.thrust, s.thrust_target, rtol=1e-6)
+    with pytest.raises(ValueError, match="deadband"):
+        ThrusterShape(deadband=(0.6, 0, 0, 0))
+    with pytest.raises(ValueError, match="reverse_ratio"):
+        ThrusterShape(reverse_ratio=(0.5, 1, 1, 1))
