@@ -82,7 +82,7 @@ def test_manual_control_values_mapped_and_streamed_at_10hz(pair):
     assert wait_for(lambda: veh.manual == (500, -500, 375, 500), 1.0)
     np.testing.assert_allclose(veh.tau(), [20.0, -10.0, 10.0, 4.0])
     n0, t0 = veh.manual_count, time.monotonic()
-    time.sleep(2.0)  # repeated at 10 Hz (neutral once the command is older than 1 s)
+    time.sleep(1.5)  # repeated at 10 Hz (neutral once the command is older than 1 s)
     rate = (veh.manual_count - n0) / (time.monotonic() - t0)
     assert 9.5 <= rate <= 11.5, rate
 
@@ -175,11 +175,22 @@ def test_signing_key_file_must_be_32_bytes(tmp_path):
     assert load_signing_key(p) == KEY
 
 
-def test_pilot_input_timeout_disarms_after_3s():
-    """GCS keeps its heartbeat but stops MANUAL_CONTROL: neutral then disarm at 3 s."""
+def test_vehicle_failsafe_defaults_are_ardusubs():
+    port = free_udp_port()
+    veh = MavlinkVehicle(f"udpout:127.0.0.1:{port}")
+    try:
+        assert veh.pilot_timeout_s == 3.0 and veh.gcs_timeout_s == 5.0  # FS_PILOT_TIMEOUT, FS_GCS_TIMEOUT
+        assert veh.params["FS_PILOT_INPUT"] == 2.0 and veh.params["FS_GCS_ENABLE"] == 2.0  # 2 = disarm
+    finally:
+        veh.close()
+
+
+def test_pilot_input_timeout_disarms():
+    """GCS keeps its heartbeat but stops MANUAL_CONTROL: neutral then disarm at the timeout
+    (1.2 s here to keep the test short; the 3 s default runs in test_virtual_vehicle)."""
     port = free_udp_port()
     gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255, source_component=190)
-    veh = MavlinkVehicle(f"udpout:127.0.0.1:{port}")
+    veh = MavlinkVehicle(f"udpout:127.0.0.1:{port}", pilot_timeout_s=1.2)
     try:
         assert gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=3) is not None
         gcs.mav.heartbeat_send(6, 8, 0, 0, 0)
@@ -189,7 +200,7 @@ def test_pilot_input_timeout_disarms_after_3s():
         assert wait_for(lambda: veh.manual[0] == 600, 1.0)
         t_last = time.monotonic()
         armed_seen_until = t_last
-        while time.monotonic() - t_last < 4.5:
+        while time.monotonic() - t_last < 2.5:
             gcs.mav.heartbeat_send(6, 8, 0, 0, 0)
             hb = gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=0.5)
             if hb is not None and hb.base_mode & 0x80:
@@ -197,43 +208,46 @@ def test_pilot_input_timeout_disarms_after_3s():
             if not veh.armed:
                 break
         t_disarm = next(t for t, e in veh.events if "pilot input" in e)
-        assert 2.9 <= t_disarm - t_last <= 3.3, t_disarm - t_last
+        assert 1.15 <= t_disarm - t_last <= 1.45, t_disarm - t_last
         assert veh.failsafe == "pilot input" and veh.manual == (0, 0, 500, 0)
         np.testing.assert_array_equal(veh.tau(), np.zeros(4))
         hb = gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=1.5)
         assert hb is not None and not hb.base_mode & 0x80
-        assert armed_seen_until - t_last < 3.3
+        assert armed_seen_until - t_last < 1.5
     finally:
         gcs.close()
         veh.close()
 
 
-def test_gcs_heartbeat_loss_disarms_after_5s(pair):
+def test_gcs_heartbeat_loss_disarms(pair):
+    """Heartbeat stops, MANUAL_CONTROL continues: disarm at FS_GCS_TIMEOUT (1.5 s here)."""
     ap, veh = pair
+    veh.gcs_timeout_s = 1.5
     ap.arm()
     ap.send_tau(np.array([5.0, 0, 0, 0]))
     assert wait_for(lambda: veh.gcs_seen, 1.5)
     # stop only the heartbeat: keep MANUAL_CONTROL flowing
     ap.heartbeat_period = 1e9
     t_last = ap._last_hb_sent
-    t_end = time.monotonic() + 6.5
+    t_end = time.monotonic() + 3.0
     while veh.armed and time.monotonic() < t_end:
         ap.send_tau(np.array([5.0, 0, 0, 0]))
         time.sleep(0.1)
     t_disarm = next(t for t, e in veh.events if "GCS heartbeat" in e)
-    assert 4.9 <= t_disarm - t_last <= 5.3, t_disarm - t_last
+    assert 1.45 <= t_disarm - t_last <= 1.8, t_disarm - t_last
     assert wait_for(lambda: not ap.armed, 1.5)
 
 
 def test_vehicle_lost_while_armed_reads_disarmed_and_sends_neutral(pair):
     ap, veh = pair
+    ap.hb.stale_s = 1.0  # heartbeat_timeout_s (3 s default) shortened for the test
     ap.arm()
     ap.send_tau(np.array([20.0, 0.0, 0.0, 0.0]))
     assert ap.last_manual == (500, 0, 500, 0)
     veh.close()  # the autopilot goes silent (tether cut, reboot)
     t0 = time.monotonic()
     assert wait_for(lambda: not ap.armed, 4.0)
-    assert 2.9 <= time.monotonic() - t0 <= 3.5  # heartbeat_timeout_s 3 s
+    assert 0.9 <= time.monotonic() - t0 <= 1.4
     ap.send_tau(np.array([20.0, 0.0, 0.0, 0.0]))
     assert ap.last_manual == (0, 0, 500, 0)
     h = ap.health()["thrusters"]

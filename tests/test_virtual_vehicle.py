@@ -3,8 +3,6 @@ from __future__ import annotations
 
 import math
 import os
-import subprocess
-import sys
 import time
 
 import numpy as np
@@ -34,14 +32,13 @@ def veh(tmp_path):
     v.close()
 
 
-def test_cli_writes_a_valid_link_file_on_loopback_and_exits_after_duration(tmp_path):
+def test_cli_writes_a_valid_link_file_on_loopback_and_exits_after_duration(tmp_path, capsys):
+    from core.cli import main as cli_main
     link = tmp_path / "link.toml"
     t0 = time.monotonic()
-    r = subprocess.run([sys.executable, "-m", "core.cli", "vehicle", "--link-out", str(link),
-                        "--run-dir", str(tmp_path / "dev"), "--duration", "1.0", "--seed", "3"],
-                       capture_output=True, text=True, timeout=60)
-    assert r.returncode == 0, r.stderr
-    assert "scenario paper-calm" in r.stdout
+    assert cli_main(["vehicle", "--link-out", str(link), "--run-dir", str(tmp_path / "dev"),
+                     "--duration", "0.5", "--seed", "3"]) == 0
+    assert "scenario paper-calm" in capsys.readouterr().out
     lf = load_linkfile(link)
     assert lf.sonar.host == "127.0.0.1" and lf.autopilot.url.startswith("udpin:127.0.0.1:")
     assert {lf.dvl.port, lf.gyro.port, lf.depth.port} == {str(tmp_path / "dev" / d) for d in ("dvl", "gyro", "depth")}
@@ -65,7 +62,7 @@ def test_every_device_delivers_through_hardware_link_at_its_rate(veh):
     hw = HardwareLink(veh.write_linkfile(veh.run_dir / "link.toml"))
     try:
         assert wait_for(lambda: all(not h.stale for h in hw.health().values()), 10.0), hw.health()
-        time.sleep(3.2)
+        time.sleep(2.2)
         h = hw.health()
         for name, hz in {"dvl": 5.0, "gyro": 100.0, "depth": 10.0, "sonar": 2.0, "attitude": 10.0,
                          "thrusters": 1.0}.items():
