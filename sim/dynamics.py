@@ -505,19 +505,6 @@ def rk4_step_nb(t, dt, x, tau6, P, Wv):
     return out
 
 
-@njit(cache=True)
-def rk4_run_nb(k0, dt_ms, n, x, tau6, P, Wv):
-    """``n`` RK4 steps from tick ``k0`` (t = k dt, dt in integer ms) with ``tau6`` held; new state."""
-    dt = dt_ms / 1000.0
-    a = x.copy()
-    b = np.empty(N_STATE)
-    wk = np.empty(N_RK4_WORK)
-    for i in range(n):
-        _rk4_into((k0 + i) * dt_ms / 1000.0, dt, a, tau6, P, Wv, b, wk)
-        a, b = b, a
-    return a
-
-
 # one flat buffer per vehicle: fewer arguments make the Python -> numba call ~3x cheaper
 B_X = 0
 B_TAU = N_STATE

@@ -327,3 +327,26 @@ def test_kinematics_at_the_body_adds_stokes_drift_of_linear_theory():
     assert abs(drift["mean"]) < 0.05 * stokes
     with pytest.raises(ValueError, match="wave_point"):
         dyn.VehicleModel(DEFAULT_PARAMS, waves=wave, wave_point="surface")
+
+
+def test_rk4_error_falls_16x_per_halved_step_on_a_smooth_model():
+    """Classic RK4 is fourth order: with the (only C1) quadratic damping switched off, the
+    10 s error against a 1 ms run drops by ~2^4 from 40 to 20 to 10 ms (lag on)."""
+    p = make_params({k: 0.0 for k in ("Xuu", "Yvv", "Zww", "Kpp", "Mqq", "Nrr")})
+
+    def run(dt_ms):
+        m = dyn.VehicleModel(p, eta0=[0, 0, 1, math.radians(10), math.radians(-8), 0.5],
+                             nu0=[0.4, 0.2, 0.1, 0.3, -0.2, 0.4], dt=dt_ms / 1000.0)
+        m.set_command([10.0, 5.0, 0, 0, 0, 2.0])
+        m.step(10_000 // dt_ms)
+        return m.x[:16].copy()
+
+    ref = run(1)
+    e = [np.abs(run(d) - ref).max() for d in (40, 20, 10)]
+    assert 13.0 < e[0] / e[1] < 19.0 and 13.0 < e[1] / e[2] < 19.0
+    # and the one-step API agrees with the buffered stepper
+    m = dyn.VehicleModel(p, eta0=[0, 0, 1, 0.1, 0, 0], nu0=[0.3, 0, 0, 0, 0, 0.2])
+    m.set_command([5.0, 0, 0, 0, 0, 1.0])
+    x1 = dyn.rk4_step_nb(0.0, m.dt, m.x.copy(), m.tau6.copy(), m.P.copy(), m.Wv)
+    m.step()
+    assert np.array_equal(x1, m.x)
