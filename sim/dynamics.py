@@ -5,11 +5,14 @@
 
 with M = M_RB + M_A, nu_r = nu - [R^T u_f; 0] (u_f: current plus wave orbital velocity, NED)
 and tau_wave = [rho V R^T a_w + M_A,11 (R^T a_w - omega x R^T u_f); rho V r_b x R^T a_w]
-(Froude-Krylov plus added mass, VEHICLE.md §5). The ``omega x R^T u_f`` term is the rotation
-of the body frame: with it M_A multiplies d/dt nu_r exactly (Fossen 2021 §10.3, irrotational
-current). VEHICLE.md's form omits it; without it a pitching body in the medium preset picks
-up a second-order heave force of ~0.1 N (q times u_w through Zwd) and sinks ~0.3 m in 80 s.
-Body origin CO = centre of buoyancy; CG at r_g below it.
+(Froude-Krylov plus added mass, VEHICLE.md §5). Here a_w is the derivative of the wave
+velocity along the path of the point where it is evaluated (the filtered mean position by
+default): du_w/dt + (p_m_dot . grad) u_w. The ``omega x R^T u_f`` term is the rotation of the
+body frame: with it M_A multiplies d/dt nu_r exactly (Fossen 2021 §10.3, irrotational
+current). VEHICLE.md's form omits both; without the rotation term a pitching body in the
+medium preset picks up a second-order heave force of ~0.1 N (q times u_w through Zwd) and
+sinks ~0.3 m in 80 s, without the convective term the filter's leak drags it backwards at
+~2 mm/s. Body origin CO = centre of buoyancy; CG at r_g below it.
 
 Two implementations of the same model live here:
 
