@@ -33,7 +33,8 @@ The model follows VEHICLE.md §6. Per frame:
    bin's summed echo over all beams (arcs across the fan at bright walls).
 7. **Beam overlap** (adjacent beams share ~2/3 of their speckle, as measured on the real
    Oculus ping in ``shared/data/sonar``): a [1, 2, 1] / 4 kernel across beams; optional 5x5
-   Gaussian blur (Stonefish); then log 8-bit quantisation over ``[db_min, db_max]`` dB.
+   Gaussian blur (Stonefish); then log 8-bit quantisation over ``[db_min, db_max]`` dB by
+   a 17-bit float lookup table. Overlap and quantisation run in one numba pass.
 
 Intensities are relative: a square-on wall of reflectivity 1 at ``reference_range`` peaks
 at a mean of 1 (0 dB) before speckle.
@@ -44,12 +45,14 @@ beyond the hit; a wall at 2.5 m with 500 bins over 0.3-8 m reads about +1.7 cm l
 """
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, fields
 from typing import Any
 
 import cv2
 import numpy as np
+from numba import njit
 
 from core.messages import SonarFrame, WallTruth
 from sim.world import World
@@ -369,7 +372,7 @@ class SonarRenderer:
         self._static = self._static_image()
         self._mean = np.empty((nr, nb), np.float32)
         self._inten = np.empty((nr, nb), np.float32)
-        self._zeros = np.zeros((nr, nb), np.float32)
+        self._lut = _log_lut(cfg.db_min, cfg.db_max)
         self._sig = np.zeros(nr * nb, np.float32)       # sparse signal, reset after use
         self._static_flat = self._static.reshape(-1)
         self._pool = None
@@ -692,23 +695,68 @@ class SonarRenderer:
                 np.copyto(inten, mean)
             else:
                 np.multiply(mean, self._speckle(self._rng_speckle, (nr, nb)), out=inten)
-        if cfg.beam_overlap and nb >= 3:
-            inten = cv2.sepFilter2D(inten, -1, _BEAM_KERNEL, _ONE, borderType=cv2.BORDER_REFLECT)
+        overlap = cfg.beam_overlap and nb >= 3
         if cfg.blur:
-            inten = cv2.GaussianBlur(inten, (5, 5), 0, borderType=cv2.BORDER_REFLECT)
-        image = self._quantise(inten)
+            if overlap:
+                inten = cv2.sepFilter2D(inten, -1, _BEAM_KERNEL, _ONE, borderType=cv2.BORDER_REFLECT)
+            inten = np.ascontiguousarray(cv2.GaussianBlur(inten, (5, 5), 0, borderType=cv2.BORDER_REFLECT))
+            overlap = False
+        image = np.empty((nr, nb), np.uint8)
+        _overlap_quantise_nb(inten, self._lut, overlap, image)
         wall = world.nearest_wall_ahead(p[:2], float(eta[5]))
         truth = None if wall is None else WallTruth(wall.distance(p[:2]), wall.relative_yaw(float(eta[5])))
         return SonarFrame(t=float(t), image=image, bearings=self.bearings,
                           range_start=cfg.range_start, bin_m=cfg.bin_m, truth=truth, source="sim")
 
-    def _quantise(self, inten: np.ndarray) -> np.ndarray:
-        """Log 8-bit quantisation: level = 255 (10 log10 I - db_min) / (db_max - db_min)."""
-        cfg = self.config
-        ln = cv2.log(inten)  # -inf for 0: saturates to level 0 below (zeros, not ln, as src2)
-        a = 255.0 * 10.0 / math.log(10.0) / (cfg.db_max - cfg.db_min)
-        b = -255.0 * cfg.db_min / (cfg.db_max - cfg.db_min)
-        return cv2.addWeighted(ln, a, self._zeros, 0.0, b, dtype=cv2.CV_8U)
+
+
+@functools.lru_cache(maxsize=8)
+def _log_lut(db_min: float, db_max: float) -> np.ndarray:
+    """8-bit level of every float32 by its top 17 bits (sign, exponent, 8 mantissa bits).
+
+    level = round(255 (10 log10 I - db_min) / (db_max - db_min)), clipped to 0..255, taken
+    at the centre of each cell (relative width 2^-8, 0.017 dB: within one level of the
+    exact value). Zero, negative and NaN map to 0, +inf to 255.
+
+    Returns
+    -------
+    ndarray, shape (131072,), uint8
+    """
+    i = np.arange(1 << 17, dtype=np.uint32)
+    with np.errstate(all="ignore"):     # the NaN cells
+        v = ((i << np.uint32(15)) | np.uint32(1 << 14)).view(np.float32).astype(np.float64)
+        lvl = 255.0 * (10.0 * np.log10(v) - db_min) / (db_max - db_min)
+    lvl = np.where(np.isnan(lvl), 0.0, lvl)             # NaN and negative values
+    lut = np.clip(np.rint(lvl), 0.0, 255.0).astype(np.uint8)
+    lut[i >> np.uint32(16) == 1] = 0                       # sign bit set
+    lut.flags.writeable = False
+    return lut
+
+
+@njit(cache=True, nogil=True)
+def _overlap_quantise_nb(inten, lut, overlap, out):  # pragma: no cover - compiled
+    """[1, 2, 1] / 4 beam overlap (edges reflected) and log 8-bit quantisation, one pass.
+
+    inten (n_bins, n_beams) float32 C-contiguous, lut from :func:`_log_lut`,
+    out (n_bins, n_beams) uint8.
+    """
+    n_r, n_b = inten.shape
+    row = np.empty(n_b, np.float32)
+    bits = row.view(np.uint32)
+    q, h = np.float32(0.25), np.float32(0.5)
+    for k in range(n_r):
+        src = inten[k]
+        if overlap:
+            row[0] = np.float32(0.75) * src[0] + q * src[1]
+            for b in range(1, n_b - 1):
+                row[b] = q * (src[b - 1] + src[b + 1]) + h * src[b]
+            row[n_b - 1] = q * src[n_b - 2] + np.float32(0.75) * src[n_b - 1]
+        else:
+            for b in range(n_b):
+                row[b] = src[b]
+        o = out[k]
+        for b in range(n_b):
+            o[b] = lut[bits[b] >> 15]
 
 
 _BEAM_KERNEL = np.array([0.25, 0.5, 0.25], np.float32)
