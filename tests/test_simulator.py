@@ -312,3 +312,21 @@ def test_thruster_shape_deadband_reverse_ratio_and_gain():
         ThrusterShape(deadband=(0.6, 0, 0, 0))
     with pytest.raises(ValueError, match="reverse_ratio"):
         ThrusterShape(reverse_ratio=(0.5, 1, 1, 1))
+
+
+@pytest.mark.parametrize("kw, word", [
+    (dict(eta0=np.zeros(5)), "eta0: expected 6"),
+    (dict(nu0=[0, 0, float("inf"), 0, 0, 0]), "nu0: contains non-finite"),
+    (dict(seed=-1), "seed"),
+    (dict(params={"Zww": -3.0}), "Zww"),
+    (dict(world="tank"), "world"),
+    (dict(dt=0.0), "dt"),
+])
+def test_simulator_construction_rejects_bad_input_by_name(kw, word):
+    args = dict(params=DEFAULT_PARAMS, world=WALL_WORLD, eta0=ETA0, nu0=np.zeros(6), seed=1,
+                sensors_config=False, sonar_config=False)
+    args.update(kw)
+    with pytest.raises(ValueError, match=word):
+        Simulator(**args)
+    with pytest.raises(ValueError, match="Simulator"):
+        SimLink("not a simulator")
