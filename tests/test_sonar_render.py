@@ -405,3 +405,25 @@ def test_sidelobes_draw_an_arc_at_the_wall_range_across_the_fan():
     assert levels[1] - levels[0] > 30, levels
     with pytest.raises(ValueError, match="sidelobe_level"):
         SonarConfig(sidelobe_level=-1e-3)
+
+
+def test_log_quantisation_is_within_one_level_of_the_exact_formula():
+    from sim.sonar import _log_lut, _overlap_quantise_nb
+    db_min, db_max = -38.0, 4.0
+    inten = np.random.default_rng(21).lognormal(-3.0, 2.5, (300, 256)).astype(np.float32)
+    inten[0, :4] = [0.0, 1e-30, 1e6, 10 ** (db_max / 10)]
+    out = np.empty(inten.shape, np.uint8)
+    _overlap_quantise_nb(inten, _log_lut(db_min, db_max), False, out)
+    with np.errstate(divide="ignore"):
+        exact = np.clip(np.rint(255 * (10 * np.log10(inten.astype(float)) - db_min) / (db_max - db_min)), 0, 255)
+    assert np.abs(out.astype(int) - exact).max() <= 1
+    assert np.mean(out != exact) < 0.05
+    assert list(out[0, :4]) == [0, 0, 255, 255]
+    # with overlap: the [1, 2, 1] / 4 kernel across beams, edges reflected
+    row = np.full((1, 5), 1e-3, np.float32)
+    row[0, 2] = 1.0
+    _overlap_quantise_nb(row, _log_lut(db_min, db_max), True, o := np.empty((1, 5), np.uint8))
+    lv = lambda x: round(255 * (10 * math.log10(x) - db_min) / (db_max - db_min))   # noqa: E731
+    assert abs(int(o[0, 2]) - lv(0.5 + 0.5e-3)) <= 1
+    assert abs(int(o[0, 1]) - lv(0.25 + 0.75e-3)) <= 1
+    assert abs(int(o[0, 0]) - lv(1e-3)) <= 1
