@@ -119,12 +119,15 @@ class Simulator:
         the linear orbit) or "body" (instantaneous position: adds the Stokes drift).
     thrusters : ThrusterShape or None
         Gain, deadband and forward/reverse asymmetry of the thrusters (None: ideal).
+    hull_length_m : float or None
+        If set, wave kinematics are averaged over this hull length (sin(kL/2)/(kL/2) per
+        component, :meth:`sim.waves.WaveComponents.averaged_over`); None: a point body.
     """
 
     def __init__(self, params: dict, world: World, eta0, nu0, seed: int,
                  sensors_config: Any = None, sonar_config: Any = None, dt: float | None = None,
                  thruster_lag: bool = True, lever_arm=SONAR_LEVER_ARM, wave_point: str = "mean",
-                 thrusters: ThrusterShape | None = None):
+                 thrusters: ThrusterShape | None = None, hull_length_m: float | None = None):
         if not isinstance(world, World):
             raise ValueError(f"world: expected sim.world.World, got {type(world).__name__}")
         if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
@@ -147,6 +150,8 @@ class Simulator:
             warnings.warn(f"world.waves has water depth {comps.depth_m:g} m but world.floor_depth "
                           f"is {world.floor_depth:g} m; the wave kinematics use {comps.depth_m:g} m",
                           stacklevel=2)
+        if hull_length_m is not None and len(comps.amp):
+            comps = comps.averaged_over(hull_length_m)
         self.wave_components = comps
         self._model = VehicleModel(self.params, _vec("eta0", eta0, 6), _vec("nu0", nu0, 6), dt,
                                    thruster_lag=thruster_lag,

@@ -216,6 +216,16 @@ class WaveComponents:
         z = np.sum(self.amp * np.cos(chi), axis=-1)
         return float(z) if np.ndim(z) == 0 else z
 
+    def averaged_over(self, length_m: float) -> "WaveComponents":
+        """Components scaled by sin(kL/2) / (kL/2): the kinematics averaged over a hull of
+        length L (VEHICLE.md §5 limits: matters when lambda / L < 5; 0.94 at lambda = 5 L).
+        Applied to every component, whatever the heading (a conservative simplification)."""
+        if not (isinstance(length_m, (int, float)) and math.isfinite(length_m) and length_m > 0):
+            raise ValueError(f"length_m: {length_m!r} must be a positive number of metres")
+        x = 0.5 * self.k * float(length_m)
+        f = np.where(x > 0, np.sin(x) / np.where(x > 0, x, 1.0), 1.0)
+        return WaveComponents(self.amp * f, self.omega, self.k, self.beta, self.phase, self.depth_m)
+
     @property
     def significant_height_m(self) -> float:
         """4 sqrt(m0) of the realised components, m0 = sum a_i^2 / 2."""

@@ -145,3 +145,20 @@ def test_full_reflection_puts_velocity_node_and_elevation_antinode_at_the_wall()
     assert np.abs([half.kinematics(t, 3.0, 0, 0.75)[0][0] for t in ts]).max() == pytest.approx(0.5 * u_free, abs=2e-4)
     with pytest.raises(ValueError, match="coefficient"):
         W.ReflectedSea(W.medium(), wall, 1.5)
+
+
+def test_hull_averaging_scales_short_waves_by_sinc_of_half_kL():
+    c = W.RegularWave(0.1, 1.0).realise()  # lambda 1.56 m against a 0.7 m hull
+    avg = c.averaged_over(0.7)
+    x = 0.5 * c.k[0] * 0.7
+    assert avg.amp[0] / c.amp[0] == pytest.approx(math.sin(x) / x)
+    assert avg.amp[0] / c.amp[0] == pytest.approx(0.70, abs=0.01)
+    u, _ = c.kinematics(0.2, 0, 0, 0.75)
+    ua, _ = avg.kinematics(0.2, 0, 0, 0.75)
+    assert np.allclose(ua, u * math.sin(x) / x)
+    # at lambda = 5 L the factor is 0.935; long waves are untouched
+    m = W.medium().realise()
+    assert m.averaged_over(m.k[0] ** -1 * 2 * math.pi / 5).amp[0] / m.amp[0] == pytest.approx(
+        math.sin(math.pi / 5) / (math.pi / 5))
+    with pytest.raises(ValueError, match="length_m"):
+        c.averaged_over(0.0)
