@@ -350,3 +350,23 @@ def test_rk4_error_falls_16x_per_halved_step_on_a_smooth_model():
     x1 = dyn.rk4_step_nb(0.0, m.dt, m.x.copy(), m.tau6.copy(), m.P.copy(), m.Wv)
     m.step()
     assert np.array_equal(x1, m.x)
+
+
+@pytest.mark.parametrize("axis, inertia", [(3, 2.664), (4, 2.614)])
+def test_small_roll_pitch_decay_has_linear_damping_ratio_0p155(axis, inertia):
+    """zeta = D_lin / (2 sqrt(z_g W I)) = 0.155 (VEHICLE.md §2.1) from a 0.1 deg release."""
+    eta0 = np.zeros(6)
+    eta0[2] = 1.0
+    eta0[axis] = math.radians(0.1)
+    m = dyn.VehicleModel(DEFAULT_PARAMS, eta0=eta0, thruster_lag=False)
+    y = []
+    for _ in range(1000):
+        m.step()
+        y.append(m.x[axis])
+    y = np.array(y)
+    peaks = [i for i in range(1, len(y) - 1) if y[i] > y[i - 1] and y[i] >= y[i + 1]]
+    d = math.log(y[peaks[0]] / y[peaks[1]])
+    zeta = d / math.sqrt(4 * math.pi ** 2 + d * d)
+    zeta_lin = 2.0 / (2.0 * math.sqrt(0.04 * 40 * 9.81 * inertia))
+    assert zeta_lin == pytest.approx(0.155, abs=0.002)
+    assert zeta == pytest.approx(zeta_lin, rel=0.04)
