@@ -1,0 +1,92 @@
+"""The paper's closed-loop figures (§III) on the simulator, scored on the TRUE state, and the
+headless ``sonarservo run`` command (JSON, CSV, recording)."""
+from __future__ import annotations
+
+import csv
+import json
+
+import pytest
+
+from core.recorder import read_log
+from core.runner import main, run_scenario
+from sim.scenario import load_scenario
+
+# paper §III steady-state bounds: x (m), psi (deg), z (m), along-wall speed (m/s, 1 s averages)
+CALM = {"ex_max_m": 0.05, "epsi_max_deg": 5.0, "ez_max_m": 0.03, "eydot_max_mps": 0.005}
+WAVES = {"ex_max_m": 0.08, "epsi_max_deg": 10.0, "ez_max_m": 0.05, "eydot_max_mps": 0.02}
+# each 120 s run costs ~3.5 s of CPU here (more wall time on a loaded machine), so the test
+# takes seeds 1-6 and 1-3; bench/bench_run.py --seeds 10 runs all ten of both (README table)
+CALM_SEEDS = (1, 2, 3, 4, 5, 6)
+WAVES_SEEDS = (1, 2, 3)
+
+
+def _check(summary: dict, bounds: dict) -> None:
+    for key, bound in bounds.items():
+        assert summary[key] <= bound, f"{key} = {summary[key]:.4f} > {bound} ({summary})"
+    assert summary["min_wall_distance_m"] > 2.0          # never closer than 0.5 m inside x_d
+    assert summary["fixes_rejected"] <= 0.05 * summary["fixes_accepted"]
+    assert summary["servoing_fraction_after_settle"] == 1.0
+    assert summary["final_mode"] == "SERVOING"
+
+
+@pytest.mark.parametrize("seed", CALM_SEEDS)
+def test_paper_calm_meets_the_papers_steady_state_bounds(seed):
+    s = run_scenario(load_scenario("paper-calm"), seed, keep_series=False)["summary"]
+    _check(s, CALM)
+
+
+@pytest.mark.parametrize("seed", WAVES_SEEDS)
+def test_paper_waves_meets_the_papers_bounds_under_medium_waves(seed):
+    s = run_scenario(load_scenario("paper-waves"), seed, keep_series=False)["summary"]
+    _check(s, WAVES)
+
+
+def test_paper_calm_converges_from_4m_and_25deg_within_the_settle_time():
+    """The start is really away from the setpoint, and the errors shrink by the settle time."""
+    res = run_scenario(load_scenario("paper-calm"), 1, duration=45.0)
+    series = res["series"]
+    t, x_true, psi_true = series[:, 0], series[:, 1], series[:, 4]
+    assert x_true[0] == pytest.approx(4.0, abs=0.01) and psi_true[0] == pytest.approx(25.0, abs=0.2)
+    late = t >= 40.0
+    assert abs(x_true[late] - 2.5).max() < 0.05 and abs(psi_true[late]).max() < 5.0
+    assert res["modes"][0] == "SEARCHING" and res["modes"][-1] == "SERVOING"
+
+
+def test_sonarservo_run_writes_json_csv_and_a_record(tmp_path, capsys):
+    js, cs, rec = tmp_path / "m.json", tmp_path / "s.csv", tmp_path / "r.jsonl"
+    rc = main(["paper-calm", "--seed", "3", "--duration", "6", "--json", str(js), "--csv", str(cs),
+               "--record", str(rec)])
+    assert rc == 0
+    out = capsys.readouterr().out
+    assert "scenario paper-calm  seed 3" in out and "x real time" in out
+    summary = json.loads(js.read_text())
+    for key in ("scenario", "seed", "duration_s", "settle_s", "ex_max_m", "epsi_max_deg", "ez_max_m",
+                "eydot_max_mps", "ex_rms_m", "epsi_rms_deg", "ez_rms_m", "min_wall_distance_m",
+                "fixes_accepted", "fixes_rejected", "saturation_fraction", "wall_time_s", "realtime_factor"):
+        assert key in summary
+    assert summary["seed"] == 3 and summary["duration_s"] == 6.0 and summary["settle_s"] <= 6.0
+    rows = list(csv.DictReader(cs.open()))
+    assert len(rows) == 300                                  # 6 s at 50 Hz
+    assert float(rows[0]["x_true"]) == pytest.approx(4.0, abs=0.01)
+    assert rows[-1]["mode"] == "SERVOING"
+    assert float(rows[-1]["x_true"]) < 3.8                   # it moved towards the wall
+    log = read_log(rec)
+    kinds = {r["kind"] for r in log}
+    assert {"header", "command", "mode", "tick", "fix", "summary"} <= kinds
+    assert sum(r["kind"] == "tick" for r in log) == 300
+    assert sum(r["kind"] == "fix" for r in log) == summary["fixes_accepted"] + summary["fixes_rejected"]
+    first_cmd = next(r for r in log if r["kind"] == "command")
+    assert first_cmd["command"] == {"op": "arm"} and first_cmd["ack"]["ok"] is True
+
+
+def test_sonarservo_run_json_to_stdout_and_bad_input(tmp_path, capsys):
+    assert main(["paper-waves", "--duration", "2", "--json", "-"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["scenario"] == "paper-waves" and summary["seed"] == 1
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[gains]\nkx = 'fast'\n")
+    assert main([str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert f"{bad}: [gains] kx: 'fast' is not a number" in err
+    assert main(["paper-calm", "--duration", "-1"]) == 2
+    assert "--duration" in capsys.readouterr().err
