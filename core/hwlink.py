@@ -46,7 +46,7 @@ class HardwareLink:
             ap = lf.autopilot
             key = load_signing_key(ap.signing_key_file) if ap.signing_key_file else None
             self.autopilot = MavlinkAutopilot(
-                ap.url, sysid=ap.sysid, compid=ap.compid, target_system=ap.target_system,
+                ap.url, baud=ap.baud, sysid=ap.sysid, compid=ap.compid, target_system=ap.target_system,
                 target_component=ap.target_component,
                 scaling=ManualScaling(ap.X_full, ap.Y_full, ap.Z_full, ap.N_full),
                 signing_key=key, manual_hz=ap.manual_hz, ack_timeout_s=ap.ack_timeout_s,

@@ -8,7 +8,7 @@ polled and reports no health)::
     [depth]      port, baud, address, echo, rho, p_atm_bar, poll_hz, tob1_every, stale_s
     [sonar]      kind = "oculus" | "glf"; oculus: host, port, range_m, rate (Hz: 2, 5, 10, 15, 40),
                  latency_s, gain_pct, master_mode; glf: path, loop; both: stale_s
-    [autopilot]  url, sysid, compid, target_system, target_component, X_full, Y_full, Z_full,
+    [autopilot]  url (udpin:HOST:PORT, tcp:HOST:PORT or a serial device path), baud, sysid, compid, target_system, target_component, X_full, Y_full, Z_full,
                  N_full, signing_key_file, manual_hz, ack_timeout_s, rho, p_atm_bar
 
 Angles at this edge are degrees (``_deg``), everything else SI. Relative paths
@@ -127,6 +127,7 @@ class SonarConfig:
 @dataclass(frozen=True, slots=True)
 class AutopilotConfig:
     url: str
+    baud: int = 115200
     sysid: int = 255
     compid: int = 190
     target_system: int = 1
@@ -151,9 +152,11 @@ class AutopilotConfig:
         if self.manual_hz < 10:
             raise ValueError(f"manual_hz: must be >= 10 Hz, got {self.manual_hz}")
         _positive("ack_timeout_s", self.ack_timeout_s)
-        if ":" not in self.url:
+        if not (self.url.startswith(("udpin:", "udpout:", "udp:", "tcp:", "tcpin:", "/", "serial:"))
+                or self.url.upper().startswith("COM")):
             raise ValueError(f"url: expected a pymavlink connection string like "
-                             f"'udpin:127.0.0.1:14550', got {self.url!r}")
+                             f"'udpin:127.0.0.1:14550' or a serial device path, got {self.url!r}")
+        _positive("baud", self.baud)
 
 
 TABLES = {"dvl": DvlConfig, "gyro": GyroConfig, "depth": DepthConfig, "sonar": SonarConfig,

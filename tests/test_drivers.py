@@ -447,3 +447,15 @@ def test_health_tracker_rate_age_and_stale_from_arrival_times():
     assert h.snapshot(112.5).decode_errors == 2 and h.snapshot(112.5).detail == "bad frame"
     with pytest.raises(ValueError, match="dvl: stale_s must be > 0"):
         HealthTracker("dvl", stale_s=0)
+
+
+def test_second_driver_on_the_same_port_is_refused_with_a_clear_detail(gyro_pair):
+    dev, drv = gyro_pair
+    other = GyroDriver(str(drv.port.path))
+    try:
+        time.sleep(0.2)
+        h = other.health_at(time.monotonic())
+        assert not h.connected and "lock" in h.detail.lower(), h.detail
+        assert drv.health_at(time.monotonic()).connected
+    finally:
+        other.close()

@@ -92,6 +92,7 @@ def test_readme_example_is_a_valid_link_file():
     (('mounting_deg = 45.0', 'mounting = 45.0'), r"\[dvl\] unknown key 'mounting' \(expected one of: port, format"),
     (('url = "udpin:0.0.0.0:14550"', ''), r"\[autopilot\] url: missing \(required\)"),
     (('[gyro]', '[fog]'), r"unknown table \[fog\]"),
+    (('url = "udpin:0.0.0.0:14550"', 'url = "14550"'), r"\[autopilot\] url: expected a pymavlink connection string"),
 ])
 def test_bad_values_rejected_naming_file_table_and_key(tmp_path, edit, message):
     old, new = edit
@@ -99,6 +100,11 @@ def test_bad_values_rejected_naming_file_table_and_key(tmp_path, edit, message):
     p = write(tmp_path, NESSIE.replace(old, new, 1))
     with pytest.raises(LinkFileError, match=re.escape(str(p)) + ": " + message):
         load_linkfile(p)
+
+
+def test_serial_autopilot_url_with_baud_accepted(tmp_path):
+    lf = load_linkfile(write(tmp_path, '[autopilot]\nurl = "/dev/serial/by-id/usb-ArduPilot-if00"\nbaud = 57600\n'))
+    assert lf.autopilot.url.startswith("/dev/") and lf.autopilot.baud == 57600
 
 
 def test_missing_autopilot_table_and_bad_toml(tmp_path):

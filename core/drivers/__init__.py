@@ -74,6 +74,11 @@ class HealthTracker:
             if detail:
                 self.detail = detail
 
+    def note(self, detail: str) -> None:
+        """Set the free-text detail (last event or error)."""
+        with self._lock:
+            self.detail = detail
+
     def _trim(self, now: float) -> None:
         lo = now - self.window_s
         while self._arrivals and self._arrivals[0] < lo:

@@ -192,8 +192,7 @@ class KellerDepthDriver:
                 self._poll_once(n)
                 n += 1
             except Exception as e:  # noqa: BLE001 - port lost mid-transaction: the reader reopens
-                self.health.add_errors(0)
-                self.health.detail = f"poll: {e}"
+                self.health.note(f"poll: {e}")
             next_t += self.period
             now = time.monotonic()
             if next_t < now - self.period:  # fell behind (timeouts): do not burst

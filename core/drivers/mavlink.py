@@ -123,7 +123,9 @@ class MavlinkAutopilot:
     ----------
     url : str
         pymavlink connection string, e.g. ``udpin:127.0.0.1:14550`` (waits for the vehicle,
-        replies to its address) or a serial device.
+        replies to its address), or a serial device path (then ``baud`` applies).
+    baud : int
+        Serial baud rate (ignored for UDP/TCP).
     target_system, target_component : int
         The vehicle (1, 1 for ArduSub). Heartbeats from anything else are ignored.
     scaling : ManualScaling
@@ -144,7 +146,7 @@ class MavlinkAutopilot:
         Water density, kg/m^3, and surface pressure, bar, for SCALED_PRESSURE2 -> depth.
     """
 
-    def __init__(self, url: str, *, sysid: int = GCS_SYSID, compid: int = GCS_COMPID,
+    def __init__(self, url: str, *, baud: int = 115200, sysid: int = GCS_SYSID, compid: int = GCS_COMPID,
                  target_system: int = 1, target_component: int = 1,
                  scaling: ManualScaling | None = None, signing_key: bytes | None = None,
                  manual_hz: float = 10.0, heartbeat_hz: float = 1.0, ack_timeout_s: float = 1.5,
@@ -164,8 +166,8 @@ class MavlinkAutopilot:
         self.command_timeout_s = float(command_timeout_s)
         self.rho = float(rho)
         self.p_atm_pa = float(p_atm_bar) * 1e5
-        self._conn = mavutil.mavlink_connection(url, source_system=sysid, source_component=compid,
-                                                autoreconnect=True)
+        self._conn = mavutil.mavlink_connection(url, baud=baud, source_system=sysid,
+                                                source_component=compid, autoreconnect=True)
         if signing_key is not None:
             self._conn.setup_signing(bytes(signing_key), sign_outgoing=True)
         self._send_lock = threading.Lock()
@@ -324,7 +326,7 @@ class MavlinkAutopilot:
                         and any(p not in self.params for p in CONNECT_PARAMS)):
                     self._request_params(now)
             except OSError as e:  # no peer yet on udpin, port gone: keep trying
-                self.hb.detail = f"send failed: {e}"
+                self.hb.note(f"send failed: {e}")
             due = min(self._last_hb_sent + self.heartbeat_period,
                       self._last_manual_sent + self.manual_period * 0.95)
             self._stop.wait(max(0.001, due - time.monotonic()))

@@ -85,7 +85,7 @@ class SerialPort:
 
     def _open(self) -> serial.Serial:
         return serial.Serial(self.path, self.baud, bytesize=8, parity="N", stopbits=1,
-                             timeout=self.read_timeout_s, exclusive=False)
+                             timeout=self.read_timeout_s, exclusive=True)
 
     def _run(self) -> None:
         wait = self.backoff_s
