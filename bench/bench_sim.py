@@ -13,6 +13,7 @@ Each figure is the median of repeated runs; the machine is shared, so expect noi
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import time
 
@@ -116,8 +117,11 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     r = args.repeats
     base = bench_numpy_baseline(r)
+    load = os.getloadavg()
     print(f"dt = {dyn.DEFAULT_DT * 1000:.0f} ms, median of {r} runs, simulated s per wall s "
           f"(x real time); ratio against the numpy RK4 baseline in this process")
+    print(f"load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f} on {os.cpu_count()} CPUs "
+          "(figures scale down with load; the ratios are steadier)")
     print(f"  baseline  numpy RK4 on the readable blocks        {base:10.1f} x   1.0")
     rows = [
         ("(a) dynamics, calm,  one call per tick       ", bench_dynamics(r, False, False)),
