@@ -654,7 +654,8 @@ class SonarRenderer:
             ``truth = WallTruth(x, psi)`` for ``world.nearest_wall_ahead`` (None if none).
         """
         eta = self._check_pose(eta_sonar)
-        if not isinstance(t, (int, float)) or not math.isfinite(t):
+        if isinstance(t, bool) or not isinstance(t, (int, float, np.integer, np.floating)) \
+                or not math.isfinite(t):
             raise ValueError(f"SonarRenderer.render: t={t!r} is not a finite number")
         cfg = self.config
         nr, nb = self.n_bins, self.n_beams
@@ -707,7 +708,6 @@ class SonarRenderer:
         truth = None if wall is None else WallTruth(wall.distance(p[:2]), wall.relative_yaw(float(eta[5])))
         return SonarFrame(t=float(t), image=image, bearings=self.bearings,
                           range_start=cfg.range_start, bin_m=cfg.bin_m, truth=truth, source="sim")
-
 
 
 @functools.lru_cache(maxsize=8)
