@@ -53,7 +53,10 @@ DEFAULT_DT = 0.01
 #: to follow a depth change. The residual spurious vertical drift is ~k a^2 e^(-2kz) / tau
 #: (5e-5 m/s for the medium preset at 0.75 m), against 8 mm/s when the kinematics are taken
 #: at the instantaneous position (VEHICLE.md §5). The filter's own velocity enters through
-#: the convective term (p_m_dot . grad) u_w, so the body is not dragged by the leak.
+#: the convective term (p_m_dot . grad) u_w, so the body is not dragged by the leak. For a
+#: vehicle transiting at speed V this term makes the Froude-Krylov part scale with the
+#: encounter frequency (omega - k V cos beta) / omega: 4 % low at 0.1 m/s into the preset
+#: (exact for the added-mass part); negligible at tank speeds.
 MEAN_POSITION_TAU_S = 10.0
 
 N_STATE = 19
