@@ -2,6 +2,8 @@
 
     .venv/bin/python bench/bench_detect.py [--repeats 200] [--threads N]
 
+Wall-clock and process CPU time are both reported (medians).
+
 1. End to end: ``WallDetector.detect`` on rendered 3000-bin x 256-beam frames (Gemini 720i
    raw resolution, 120 bins/m over 0.3-25.3 m) at three poses; median of repeated runs, and
    the ratio to a baseline measured in the same process, interleaved with it: one full-frame
@@ -59,22 +61,30 @@ def clutter(frame: SonarFrame, pts: np.ndarray, fraction: float, seed: int) -> S
     return SonarFrame(frame.t, img, frame.bearings, frame.range_start, frame.bin_m, frame.truth)
 
 
-def interleaved(fns: list, repeats: int) -> list[float]:
-    """Median time (ms) of each function, run interleaved ``repeats`` times."""
+def interleaved(fns: list, repeats: int, cpu: bool = False) -> list[float]:
+    """Median wall-clock time (ms) of each function, run interleaved ``repeats`` times; with
+    ``cpu`` also the median CPU time of the process (ms), which other jobs on a shared
+    machine disturb less (with one cv2 thread it is the work done)."""
     times = [[] for _ in fns]
+    cpus = [[] for _ in fns]
     for _ in range(repeats):
         for i, fn in enumerate(fns):
+            c0 = time.process_time()
             t0 = time.perf_counter()
             fn()
             times[i].append(time.perf_counter() - t0)
-    return [statistics.median(t) * 1e3 for t in times]
+            cpus[i].append(time.process_time() - c0)
+    out = [statistics.median(t) * 1e3 for t in times]
+    if cpu:
+        out += [statistics.median(c) * 1e3 for c in cpus]
+    return out
 
 
 def end_to_end(repeats: int) -> None:
     print(f"\n1. end to end, {FULL.n_bins} bins x {FULL.n_beams} beams, median of {repeats} "
           "interleaved runs (ms)")
     print(f"{'pose':>14} {'config':>16} {'detect':>8} {'blur7x7':>8} {'ratio':>6} "
-          f"{'pts':>4} {'dx cm':>6} {'dpsi deg':>8}")
+          f"{'cpu':>7} {'cpu blur':>8} {'ratio':>6} {'pts':>4} {'dx cm':>6} {'dpsi deg':>8}")
     variants = {"default (2d)": {}, "smooth range": {"smooth_mode": "range"},
                 "no smoothing": {"smooth_px": 0, "threshold": 130}}
     for i, (x, p) in enumerate(POSES):
@@ -82,10 +92,12 @@ def end_to_end(repeats: int) -> None:
         for name, kw in variants.items():
             det = WallDetector(DetectorConfig(**kw))
             fix = det.detect(f)
-            t_det, t_blur = interleaved(
-                [lambda: det.detect(f), lambda: cv2.GaussianBlur(f.image, (7, 7), 0)], repeats)
+            t_det, t_blur, c_det, c_blur = interleaved(
+                [lambda: det.detect(f), lambda: cv2.GaussianBlur(f.image, (7, 7), 0)], repeats,
+                cpu=True)
             print(f"{f'{x:g} m {p:+g} deg':>14} {name:>16} {t_det:8.3f} {t_blur:8.3f} "
-                  f"{t_det / t_blur:6.2f} {len(fix.points):4d} {(fix.x - f.truth.x) * 100:6.2f} "
+                  f"{t_det / t_blur:6.2f} {c_det:7.3f} {c_blur:8.3f} {c_det / c_blur:6.2f} "
+                  f"{len(fix.points):4d} {(fix.x - f.truth.x) * 100:6.2f} "
                   f"{math.degrees(fix.psi - f.truth.psi):8.3f}")
 
 
@@ -119,7 +131,7 @@ def ransac_vs_skimage(repeats: int) -> None:
                           max_trials=iters, is_data_valid=valid, rng=rng_sk)
 
     rng_ours, rng_sk = np.random.default_rng(1), np.random.default_rng(1)
-    t_ours, t_sk = interleaved([ours, theirs], repeats)
+    t_ours, t_sk, c_ours, c_sk = interleaved([ours, theirs], repeats, cpu=True)
     assert trials[0] == repeats * iters, (trials[0], repeats * iters)
 
     # accuracy over several seeds on the same points
@@ -144,7 +156,8 @@ def ransac_vs_skimage(repeats: int) -> None:
           f"x {rms(e_ours[:, 0]) * 100:.2f} cm, psi {rms(e_ours[:, 1]):.3f} deg")
     print(f"   skimage {skimage.__version__:<8} ransac+LineModelND {t_sk:8.3f} ms   RMS error over 20 "
           f"seeds: x {rms(e_sk[:, 0]) * 100:.2f} cm, psi {rms(e_sk[:, 1]):.3f} deg")
-    print(f"   speed-up {t_sk / t_ours:.1f}x  (trials run by skimage: {trials[0]} = "
+    print(f"   speed-up {t_sk / t_ours:.1f}x wall clock, {c_sk / c_ours:.1f}x CPU time "
+          f"({c_ours:.3f} vs {c_sk:.3f} ms)  (trials run by skimage: {trials[0]} = "
           f"{repeats} x {iters})")
 
 

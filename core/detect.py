@@ -272,6 +272,8 @@ def _check_frame(frame: SonarFrame) -> None:
 
 
 SEARCH_CHUNK_BINS = 256
+SEARCH_MERGE_GAP_BEAMS = 16
+SEARCH_MAX_BLOCKS = 4
 
 
 def _first_crossings(beam_major: np.ndarray, cfg: DetectorConfig
@@ -350,8 +352,12 @@ def _first_crossings(beam_major: np.ndarray, cfg: DetectorConfig
         still = np.flatnonzero(open_)
         if still.size == 0:
             break
-        # split the open beams into blocks separated by more than a kernel width
-        cut = np.flatnonzero(np.diff(still) > 2 * half + 1)
+        # split the open beams into a few blocks at their widest gaps (each block costs a
+        # cv2 call and a dozen numpy calls; smoothing a few finished beams again is cheaper)
+        gaps = np.diff(still)
+        cut = np.flatnonzero(gaps > max(2 * half + 1, SEARCH_MERGE_GAP_BEAMS))
+        if cut.size > SEARCH_MAX_BLOCKS - 1:
+            cut = np.sort(cut[np.argsort(gaps[cut])[-(SEARCH_MAX_BLOCKS - 1):]])
         starts = np.concatenate(([still[0]], still[cut + 1]))
         ends = np.concatenate((still[cut], [still[-1]])) + 1
         runs = list(zip(starts.tolist(), ends.tolist()))
