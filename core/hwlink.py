@@ -8,7 +8,8 @@ its own reader thread, plus the MAVLink autopilot that carries thrust, arming an
 * ``poll()`` merges what every driver decoded since the last call, sorted by time.
 * ``send_tau(tau)`` -> MANUAL_CONTROL (scaled per axis, see :mod:`core.drivers.mavlink`);
   zero whenever the autopilot does not report armed.
-* ``arm()`` / ``disarm()`` -> COMMAND_LONG 400 checked against COMMAND_ACK. ``arm`` raises
+* ``arm()`` / ``disarm()`` -> COMMAND_LONG 400 checked against COMMAND_ACK (``arm`` first sets
+  the link file's ``mode``, MANUAL by default, with DO_SET_MODE when needed). ``arm`` raises
   :class:`core.drivers.LinkError` when refused or unanswered; ``disarm`` never raises (it
   zeroes thrust at once and records a failed acknowledgement in the thrusters' health).
 * ``armed`` is the autopilot's heartbeat (sysid/compid of the target only).
@@ -105,7 +106,11 @@ class HardwareLink:
         self.autopilot.send_tau(tau)
 
     def arm(self) -> None:
-        """Arm the autopilot (COMMAND_LONG 400 + COMMAND_ACK). Raises LinkError on failure."""
+        """Put the autopilot in the link file's mode (DO_SET_MODE, if it is not already), then
+        arm it (COMMAND_LONG 400); each step ACK-checked. Raises LinkError on failure."""
+        mode = self.linkfile.autopilot.mode
+        if mode and self.autopilot.mode != mode:
+            self.autopilot.set_mode(mode)
         self.autopilot.arm()
         self.disarm_error = ""
 

@@ -9,7 +9,8 @@ polled and reports no health)::
     [sonar]      kind = "oculus" | "glf"; oculus: host, port, range_m, rate (Hz: 2, 5, 10, 15, 40),
                  latency_s, gain_pct, master_mode; glf: path, loop; both: stale_s
     [autopilot]  url (udpin:HOST:PORT, tcp:HOST:PORT or a serial device path), baud, sysid, compid, target_system, target_component, X_full, Y_full, Z_full,
-                 N_full, signing_key_file, manual_hz, ack_timeout_s, rho, p_atm_bar
+                 N_full, signing_key_file, manual_hz, ack_timeout_s, rho, p_atm_bar, mode
+                 (set by DO_SET_MODE before arming unless already; "" = leave it)
 
 Angles at this edge are degrees (``_deg``), everything else SI. Relative paths
 (``signing_key_file``, the GLF ``path``) are taken from the link file's folder. Errors name
@@ -141,8 +142,10 @@ class AutopilotConfig:
     ack_timeout_s: float = 1.5
     rho: float = 998.0
     p_atm_bar: float = 1.01325
+    mode: str = "MANUAL"
 
     def check(self) -> None:
+        _choice("mode", self.mode, ("MANUAL", "STABILIZE", "ALT_HOLD", "POSHOLD", ""))
         for k in ("sysid", "compid", "target_system", "target_component"):
             v = getattr(self, k)
             if not 1 <= v <= 255:

@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from core.drivers.mavlink import ARMED_BIT, GCS_SYSID, ManualScaling, mavlink, mavutil
+from core.drivers.mavlink import ARDUSUB_MODES, ARMED_BIT, GCS_SYSID, ManualScaling, mavlink, mavutil
 
 # ---------------------------------------------------------------------------------------------
 # Autopilot: an ArduSub-like MAVLink 2 vehicle
@@ -36,8 +36,10 @@ from core.drivers.mavlink import ARMED_BIT, GCS_SYSID, ManualScaling, mavlink, m
 class MavlinkVehicle:
     """ArduSub-like MAVLink 2 vehicle side (PROTOCOLS.md §5) on a UDP connection.
 
-    Sends HEARTBEAT at 1 Hz as type 12 (submarine), autopilot 3 (ArduPilot), custom_mode 19
-    (MANUAL); ATTITUDE and SCALED_PRESSURE2 when :meth:`publish` is called. Accepts
+    Sends HEARTBEAT at 1 Hz as type 12 (submarine), autopilot 3 (ArduPilot), custom_mode the
+    current mode (``initial_mode``, 19 MANUAL by default; DO_SET_MODE 176 changes it; the
+    thrust mapping is the same in every mode); ATTITUDE and SCALED_PRESSURE2 when
+    :meth:`publish` is called. Accepts
     MANUAL_CONTROL only from sysid ``gcs_sysid`` with target = its own sysid, and
     COMMAND_LONG 400 arm/disarm from anyone (answered by COMMAND_ACK), as ArduSub does.
 
@@ -58,7 +60,7 @@ class MavlinkVehicle:
     def __init__(self, url: str, *, sysid: int = 1, compid: int = 1, gcs_sysid: int = GCS_SYSID,
                  scaling: ManualScaling | None = None, signing_key: bytes | None = None,
                  pilot_timeout_s: float = 3.0, gcs_timeout_s: float = 5.0,
-                 p_atm_bar: float = 1.01325, rho: float = 1000.0) -> None:
+                 p_atm_bar: float = 1.01325, rho: float = 1000.0, initial_mode: int = 19) -> None:
         self.sysid = sysid
         self.gcs_sysid = gcs_sysid
         self.scaling = scaling or ManualScaling()
@@ -78,6 +80,7 @@ class MavlinkVehicle:
         self.last_gcs_hb_t = -math.inf
         self.gcs_seen = False
         self.failsafe = ""
+        self.custom_mode = initial_mode
         self.events: list[tuple[float, str]] = []
         # ArduSub parameters this vehicle implements (JS_GAIN_DEFAULT 1: x = 1000 is tau_max)
         self.params = {"SYSID_MYGCS": float(gcs_sysid), "FS_GCS_ENABLE": 2.0,
@@ -111,7 +114,7 @@ class MavlinkVehicle:
         base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (ARMED_BIT if self.armed else 0)
         status = mavlink.MAV_STATE_ACTIVE if self.armed else mavlink.MAV_STATE_STANDBY
         self.conn.mav.heartbeat_send(mavlink.MAV_TYPE_SUBMARINE, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
-                                     base, 19, status)
+                                     base, self.custom_mode, status)
 
     def _handle(self, msg, now: float) -> None:
         mtype = msg.get_type()
@@ -136,7 +139,15 @@ class MavlinkVehicle:
                                                mavlink.MAV_PARAM_TYPE_REAL32, len(names),
                                                names.index(name))
         elif mtype == "COMMAND_LONG" and msg.target_system == self.sysid:
-            if msg.command == 400:
+            if msg.command == 176:  # DO_SET_MODE, custom mode in param2
+                code = int(round(msg.param2))
+                if int(msg.param1) & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED and code in ARDUSUB_MODES:
+                    self.custom_mode = code
+                    self._event(f"mode {ARDUSUB_MODES[code]}")
+                    result = mavlink.MAV_RESULT_ACCEPTED
+                else:
+                    result = mavlink.MAV_RESULT_DENIED
+            elif msg.command == 400:
                 arm = msg.param1 > 0.5
                 if arm and not self.armed:
                     self.last_manual_t = now  # the pilot-input timer starts at arming

@@ -284,3 +284,22 @@ def test_failsafe_and_gain_parameters_read_at_connect_and_shown(pair):
     assert ap.params["FS_GCS_ENABLE"] == 2.0 and ap.params["SYSID_MYGCS"] == 255.0
     d = ap.health()["thrusters"].detail
     assert d.startswith("disarmed MANUAL; ") and "FS_PILOT_TIMEOUT 3 s" in d and "JS_GAIN_DEFAULT 1" in d
+
+
+def test_hardware_link_sets_manual_mode_before_arming(tmp_path):
+    from core.hwlink import HardwareLink
+    from core.linkfile import parse_linkfile
+    port = free_udp_port()
+    veh = MavlinkVehicle(f"udpout:127.0.0.1:{port}", initial_mode=0)  # booted in STABILIZE
+    hw = HardwareLink(parse_linkfile(f'[autopilot]\nurl = "udpin:127.0.0.1:{port}"\n'))
+    try:
+        assert wait_for(lambda: hw.autopilot.mode == "STABILIZE", 3.0)
+        hw.arm()
+        assert veh.custom_mode == 19 and veh.armed
+        assert [e for _, e in veh.events] == ["mode MANUAL", "armed"]
+        assert wait_for(lambda: "armed MANUAL" in hw.health()["thrusters"].detail, 2.0)
+        with pytest.raises(ValueError, match="unknown ArduSub mode 'FLY'"):
+            hw.autopilot.set_mode("FLY")
+    finally:
+        hw.close()
+        veh.close()

@@ -48,6 +48,7 @@ GCS_SYSID = 255
 GCS_COMPID = 190
 G = 9.81
 MAV_CMD_COMPONENT_ARM_DISARM = 400
+MAV_CMD_DO_SET_MODE = 176
 ARMED_BIT = 0x80  # MAV_MODE_FLAG_SAFETY_ARMED
 #: Failsafe and pilot-gain parameters read at connect and shown in the thrusters' health
 #: (PROTOCOLS.md §5.3: check them before trusting the vehicle's reaction to a lost link).
@@ -277,37 +278,56 @@ class MavlinkAutopilot:
 
     def arm(self) -> None:
         """Arm by COMMAND_LONG 400 (param1 = 1); raises LinkError without an accepting ACK."""
-        self._arm_disarm(True)
+        self._command_long(MAV_CMD_COMPONENT_ARM_DISARM, "arm", 1.0)
+        with self._state_lock:
+            self._armed = True  # the next heartbeat confirms or corrects it
 
     def disarm(self) -> None:
         """Disarm by COMMAND_LONG 400 (param1 = 0); raises LinkError without an accepting ACK."""
         with self._state_lock:
             self._tau = np.zeros(4)
-        self._arm_disarm(False)
+        self._command_long(MAV_CMD_COMPONENT_ARM_DISARM, "disarm", 0.0)
+        with self._state_lock:
+            self._armed = False
 
-    def _arm_disarm(self, arm: bool) -> None:
-        what = "arm" if arm else "disarm"
+    def set_mode(self, mode: str) -> None:
+        """Switch the flight mode by COMMAND_LONG 176 (DO_SET_MODE, custom mode), ACK checked.
+
+        Parameters
+        ----------
+        mode : str
+            ArduSub mode name, e.g. "MANUAL" (19): the wrench controller needs a mode in which
+            MANUAL_CONTROL maps straight to thrust.
+        """
+        codes = {v: k for k, v in ARDUSUB_MODES.items()}
+        if mode not in codes:
+            raise ValueError(f"autopilot: unknown ArduSub mode {mode!r} (expected one of {', '.join(codes)})")
+        self._command_long(MAV_CMD_DO_SET_MODE, f"set mode {mode}",
+                           float(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(codes[mode]))
+        with self._state_lock:
+            self.mode = mode
+
+    def _command_long(self, command: int, what: str, *params: float) -> None:
+        """Send COMMAND_LONG and wait for its COMMAND_ACK; LinkError if refused or unanswered."""
+        p = list(params) + [0.0] * (7 - len(params))
         with self._state_lock:
             self._acks.clear()
         with self._send_lock:
-            self._conn.mav.command_long_send(self.target_system, self.target_component,
-                                             MAV_CMD_COMPONENT_ARM_DISARM, 0,
-                                             1.0 if arm else 0.0, 0, 0, 0, 0, 0, 0)
+            self._conn.mav.command_long_send(self.target_system, self.target_component, command, 0, *p)
         deadline = time.monotonic() + self.ack_timeout_s
         with self._ack_cv:
             while True:
                 for ack in self._acks:
-                    if ack.command == MAV_CMD_COMPONENT_ARM_DISARM:
+                    if ack.command == command:
                         if ack.result != mavlink.MAV_RESULT_ACCEPTED:
                             name = mavlink.enums["MAV_RESULT"].get(ack.result)
                             name = name.name if name is not None else str(ack.result)
                             raise LinkError(f"autopilot: {what} refused by sysid {self.target_system}"
                                             f" (COMMAND_ACK result {name})")
-                        self._armed = arm  # the next heartbeat confirms or corrects it
                         return
                 left = deadline - time.monotonic()
                 if left <= 0:
-                    raise LinkError(f"autopilot: no COMMAND_ACK for {what} (COMMAND_LONG 400) from "
+                    raise LinkError(f"autopilot: no COMMAND_ACK for {what} (COMMAND_LONG {command}) from "
                                     f"sysid {self.target_system} within {self.ack_timeout_s:.1f} s "
                                     f"on {self.url}")
                 self._ack_cv.wait(left)
