@@ -16,9 +16,9 @@ A link file pointing at all of them is written to ``--link-out``.
 from __future__ import annotations
 
 import errno
-import socket
 import math
 import os
+import socket
 import sys
 import threading
 import time
@@ -571,7 +571,7 @@ class Dsp3000Device:
             elif self.mode == "A":
                 v = self._acc
             else:
-                v = (self._angle_deg + 180.0) % 360.0 - 180.0 if self.mode == "P" else 0.0
+                v = self._angle_deg % 360.0  # P: integrated angle mod 360 since the last Z
             self._acc = 0.0
             self._acc_t = 0.0
             self.dev.write(self.D.encode_dsp3000(v, True))
@@ -681,7 +681,9 @@ class VirtualVehicle:
 
         from core.protocols.pd0 import build_ensemble, encode_pd0
         self._ens += 1
-        alt = sample.altitude if math.isfinite(sample.altitude) else 2.0
+        alt = sample.altitude
+        if not math.isfinite(alt):  # the sensor model gave none: the true height over the floor
+            alt = float(self.simulator.world.floor_depth - self.simulator.eta[2])
         ens = build_ensemble(ensemble_number=self._ens, time=datetime.now(timezone.utc),
                              u=sample.u if sample.valid else 0.0, v=sample.v if sample.valid else 0.0,
                              w=sample.w if sample.valid else 0.0, ranges_m=alt, valid=sample.valid,
