@@ -265,6 +265,8 @@ def _check_frame(frame: SonarFrame) -> None:
     if b.ndim != 1 or b.shape[0] != img.shape[1]:
         raise ValueError(f"frame.bearings: expected shape ({img.shape[1]},) to match "
                          f"image {img.shape}, got {b.shape}")
+    if b.size and not (np.all(np.isfinite(b)) and np.all(np.diff(b) > 0.0)):
+        raise ValueError("frame.bearings: must be finite and increasing with the column (rad)")
     if not (frame.bin_m > 0.0 and math.isfinite(frame.bin_m)):
         raise ValueError(f"frame.bin_m: {frame.bin_m!r} must be a positive range step, m")
     if not math.isfinite(frame.range_start) or frame.range_start < 0.0:

@@ -341,5 +341,7 @@ def test_bad_frame_rejected_with_named_field():
         det.detect(SonarFrame(0.0, good.astype(np.float32), b, 0.3, 0.01))
     with pytest.raises(ValueError, match=r"frame.bearings: expected shape \(16,\)"):
         det.detect(SonarFrame(0.0, good, b[:10], 0.3, 0.01))
+    with pytest.raises(ValueError, match="frame.bearings: must be finite and increasing"):
+        det.detect(SonarFrame(0.0, good, b[::-1].copy(), 0.3, 0.01))
     with pytest.raises(ValueError, match="frame.bin_m"):
         det.detect(SonarFrame(0.0, good, b, 0.3, 0.0))
