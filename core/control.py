@@ -428,7 +428,8 @@ def _mul_t(J: tuple, a: float, b: float, c: float) -> tuple[float, float, float]
 
 
 def kinematic_control(e_x: float, e_z: float, e_psi: float, phi: float, theta: float, psi: float,
-                      ydot_d: float, gains: Gains) -> tuple[tuple[float, float, float], float]:
+                      ydot_d: float, gains: Gains, J: tuple | None = None
+                      ) -> tuple[tuple[float, float, float], float]:
     """Desired velocities of the sonar point, paper eq. 7.
 
     ``[u_d, v_d, w_d]^T = J1^-1(eta2) [-k_x e_x, ydot_d, -k_z e_z]^T``,
@@ -445,6 +446,8 @@ def kinematic_control(e_x: float, e_z: float, e_psi: float, phi: float, theta: f
     ydot_d : float
         Desired along-wall velocity, m/s.
     gains : Gains
+    J : nested tuples or None
+        J1(eta2) if already computed (see :func:`_rot`).
 
     Returns
     -------
@@ -453,7 +456,8 @@ def kinematic_control(e_x: float, e_z: float, e_psi: float, phi: float, theta: f
     r_d : float
         Desired yaw rate, rad/s.
     """
-    J = _rot(phi, theta, psi)  # J1 is a rotation: J1^-1 = J1^T
+    if J is None:
+        J = _rot(phi, theta, psi)  # J1 is a rotation: J1^-1 = J1^T
     v1_d = _mul_t(J, -gains.kx * e_x, ydot_d, -gains.kz * e_z)
     r_d = -2.0 * gains.kpsi * (math.cos(theta) / math.cos(phi)) * e_psi
     return v1_d, r_d
@@ -461,7 +465,8 @@ def kinematic_control(e_x: float, e_z: float, e_psi: float, phi: float, theta: f
 
 def kinematic_control_rates(e_x: float, e_z: float, phi: float, theta: float, psi: float,
                             ydot_d: float, v1_sonar, r: float,
-                            gains: Gains) -> tuple[tuple[float, float, float], float]:
+                            gains: Gains, J: tuple | None = None
+                            ) -> tuple[tuple[float, float, float], float]:
     """Time derivative of eq. 7 along the estimated motion (analytic, no differencing).
 
     ``d/dt v1_d = -S(omega) v1_d + J1^T [-k_x X_I_dot, 0, -k_z z_dot]`` with
@@ -489,7 +494,8 @@ def kinematic_control_rates(e_x: float, e_z: float, phi: float, theta: float, ps
     r_d_dot : float
         rad/s^2.
     """
-    J = _rot(phi, theta, psi)
+    if J is None:
+        J = _rot(phi, theta, psi)
     ud, vd, wd = _mul_t(J, -gains.kx * e_x, ydot_d, -gains.kz * e_z)
     us, vs, ws = (float(a) for a in v1_sonar)
     Xdot = J[0][0] * us + J[0][1] * vs + J[0][2] * ws
@@ -501,7 +507,8 @@ def kinematic_control_rates(e_x: float, e_z: float, phi: float, theta: float, ps
 
 def dynamic_control(nu_d, nu_d_dot, nu, phi: float, theta: float, psi: float,
                     e_x: float, e_z: float, e_psi: float, model: "NominalModel", gains: Gains,
-                    lever_arm: tuple[float, float, float] = LEVER_ARM_DEFAULT) -> np.ndarray:
+                    lever_arm: tuple[float, float, float] = LEVER_ARM_DEFAULT,
+                    J: tuple | None = None) -> np.ndarray:
     """Model-based force/torque law, paper eq. 8 (before saturation), at CO.
 
     ``[X, Y, Z, N] = M_bar nu_d_dot + (C_bar(nu) + D_bar(nu)) nu_d + G_bar(eta)
@@ -525,6 +532,8 @@ def dynamic_control(nu_d, nu_d_dot, nu, phi: float, theta: float, psi: float,
     model : NominalModel
     gains : Gains
     lever_arm : (3,) sonar position from CO, m.
+    J : nested tuples or None
+        J1(eta2) if already computed.
 
     Returns
     -------
@@ -549,7 +558,8 @@ def dynamic_control(nu_d, nu_d_dot, nu, phi: float, theta: float, psi: float,
     nd = (ud, vd, wd, rd)
     G = model._G4(phi, theta)
     k = (gains.ku, gains.kv, gains.kw, gains.kr)
-    J = _rot(phi, theta, psi)
+    if J is None:
+        J = _rot(phi, theta, psi)
     Fx, Fy, Fz = _mul_t(J, e_x, 0.0, e_z)
     pos = (Fx, Fy, Fz, (math.cos(phi) / math.cos(theta)) * e_psi + float(lever_arm[0]) * Fy)
     out = [0.0, 0.0, 0.0, 0.0]
@@ -604,7 +614,7 @@ class ControlOutput:
     """What one control tick produced.
 
     tau : (4,) saturated X, Y, Z (N), N (N m); tau_raw : (4,) before saturation
-    saturated : (4,) bool; nu_d, nu_d_dot : (4,) desired u, v, w, r at CO and derivatives
+    saturated : (4,) bool; nu_d, nu_d_dot : tuples of 4, desired u, v, w, r at CO and derivatives
     e_x : distance error x - x_d (m, operator sign); e_psi : rad; e_z : m
     e_ydot : along-wall velocity error of the sonar point, m/s
     """
@@ -612,8 +622,8 @@ class ControlOutput:
     tau: np.ndarray
     tau_raw: np.ndarray
     saturated: np.ndarray
-    nu_d: np.ndarray
-    nu_d_dot: np.ndarray
+    nu_d: tuple
+    nu_d_dot: tuple
     e_x: float
     e_psi: float
     e_z: float
@@ -656,25 +666,24 @@ class WallFollower:
         e_x = -(x - sp.x_d)           # {I} coordinate error (X_I = -x)
         e_z = z - sp.z_d
         e_psi = wrap(psi - sp.psi_d)
-        v1_d_s, r_d = kinematic_control(e_x, e_z, e_psi, phi, theta, psi, sp.ydot_d, g)
+        J = _rot(phi, theta, psi)
+        v1_d_s, r_d = kinematic_control(e_x, e_z, e_psi, phi, theta, psi, sp.ydot_d, g, J)
         v1_s = (u, v + lx * r, w)        # sonar-point velocity (q dropped)
-        v1_dd_s, r_dd = kinematic_control_rates(e_x, e_z, phi, theta, psi, sp.ydot_d, v1_s, r, g)
+        v1_dd_s, r_dd = kinematic_control_rates(e_x, e_z, phi, theta, psi, sp.ydot_d, v1_s, r, g, J)
         nu_d = (v1_d_s[0], v1_d_s[1] - lx * r_d, v1_d_s[2], r_d)
         nu_d_dot = (v1_dd_s[0], v1_dd_s[1] - lx * r_dd, v1_dd_s[2], r_dd)
-        nu = (u, v, w, 0.0, 0.0, r)
-        tau_raw = dynamic_control(nu_d, nu_d_dot, nu, phi, theta, psi, e_x, e_z, e_psi,
-                                  self.model, g, self.lever_arm)
+        tau_raw = dynamic_control(nu_d, nu_d_dot, (u, v, w, 0.0, 0.0, r), phi, theta, psi,
+                                  e_x, e_z, e_psi, self.model, g, self.lever_arm, J)
         tm = self.model._tmax
-        tau = np.empty(4)
-        sat = np.zeros(4, bool)
+        tau = [0.0, 0.0, 0.0, 0.0]
+        sat = [False, False, False, False]
         for i in range(4):
-            t_i = tau_raw[i]
+            t_i = float(tau_raw[i])
             if t_i > tm[i]:
                 t_i, sat[i] = tm[i], True
             elif t_i < -tm[i]:
                 t_i, sat[i] = -tm[i], True
             tau[i] = t_i
-        J = _rot(phi, theta, psi)
         ydot = J[1][0] * v1_s[0] + J[1][1] * v1_s[1] + J[1][2] * v1_s[2]
-        return ControlOutput(tau, tau_raw, sat, np.array(nu_d), np.array(nu_d_dot),
+        return ControlOutput(np.array(tau), tau_raw, np.array(sat), nu_d, nu_d_dot,
                              float(x - sp.x_d), e_psi, e_z, ydot - sp.ydot_d)

@@ -228,35 +228,37 @@ class Engine:
             self.stats.period.append(t - self._last_tick_t)
         self._last_tick_t = t
         self.t = t
-        counts = dict.fromkeys(self._samples_tick, 0)
+        counts = {"dvl": 0, "gyro": 0, "attitude": 0, "depth": 0, "sonar": 0}
         frames: list[SonarFrame] = []
         try:
             samples = self.link.poll()
         except Exception as exc:
             samples = []
             self._link_error(f"poll failed: {exc}")
+        fu, nav_t = self.fusion, self._nav_t
         for s in samples:
-            if isinstance(s, DvlSample):
-                self.fusion.on_dvl(s)
-                counts["dvl"] += 1
-                if s.valid:
-                    self._nav_t["dvl"] = s.t
-            elif isinstance(s, GyroSample):
-                self.fusion.on_gyro(s)
+            typ = type(s)
+            if typ is GyroSample:
+                fu.on_gyro(s)
                 counts["gyro"] += 1
                 if s.valid:
-                    self._nav_t["gyro"] = s.t
-            elif isinstance(s, AttitudeSample):
-                self.fusion.on_attitude(s)
+                    nav_t["gyro"] = s.t
+            elif typ is AttitudeSample:
+                fu.on_attitude(s)
                 counts["attitude"] += 1
-            elif isinstance(s, DepthSample):
-                self.fusion.on_depth(s)
+            elif typ is DvlSample:
+                fu.on_dvl(s)
+                counts["dvl"] += 1
+                if s.valid:
+                    nav_t["dvl"] = s.t
+            elif typ is DepthSample:
+                fu.on_depth(s)
                 counts["depth"] += 1
-                self._nav_t["depth"] = s.t
-            elif isinstance(s, SonarFrame):
+                nav_t["depth"] = s.t
+            elif typ is SonarFrame:
                 frames.append(s)
                 counts["sonar"] += 1
-            elif isinstance(s, AutopilotState):
+            elif typ is AutopilotState:
                 self._autopilot = s
         self._samples_tick = counts
         for fr in frames:
@@ -415,7 +417,7 @@ class Engine:
         return tau
 
     def _saturation_alert(self, t: float) -> None:
-        if self.link.armed and bool(np.any(self.saturated)):
+        if True in self.saturated.tolist() and self.link.armed:
             if self._sat_since is None:
                 self._sat_since = t
             if not self._sat_alerted and t - self._sat_since >= self.config.saturation_alert_s:
