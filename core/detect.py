@@ -110,8 +110,9 @@ class DetectorConfig:
     max_jump_psi_deg : float, default 15
         Reject a fix whose angle differs from the prediction by more, (0, 180] deg.
     reacquire_frames : int, default 3
-        After this many consecutive jump rejections that agree with each other (within the
-        jump limits), accept the new wall: the prediction, not the sonar, is then wrong.
+        After this many jump rejections in a row that agree with each other (within the jump
+        limits; frames rejected for other reasons in between do not break the count), the
+        next agreeing fix is accepted: the prediction, not the sonar, is then wrong.
         0 = never, [0, 1000].
     seed : int, default 0
         Seed of the RANSAC sampler, [0, 2**63 - 1].

@@ -226,3 +226,52 @@ def test_psi_reported_wrapped_after_a_full_turn():
         e = est.propagate(k * DT)
     assert -math.pi <= e.psi < math.pi
     assert e.psi == pytest.approx(7.0 - 2 * math.pi, abs=1e-9)
+
+
+def test_detector_and_fusion_track_rendered_wall_within_3cm_while_turning_toward_it():
+    """Frames rendered at 2 Hz and delivered 0.2 s late, DVL and gyro at 50 Hz: the fused x
+    and psi follow the true sonar pose between and across fixes."""
+    from core.detect import WallDetector
+    from sim.sonar import SonarConfig, SonarRenderer
+    from sim.world import Wall, World
+
+    world = World(walls=(Wall((0.0, 0.0), 0.0),), floor_depth=30.0)
+    renderer = SonarRenderer(SonarConfig(range_max=10.0), np.random.default_rng(3))
+    u, v, r = 0.25, -0.05, 0.04             # body velocity at CO, yaw rate
+    p = np.array([-4.0, 0.0])               # CO, NED; the wall is the plane north = 0
+    yaw = math.radians(-15.0)
+    sub = 20                                # 1 ms integration sub-steps per 20 ms tick
+
+    def sonar_truth(p, yaw):
+        s = p + L * np.array([math.cos(yaw), math.sin(yaw)])
+        return s, -s[0], yaw                # distance to the wall, wall-relative yaw
+
+    det, est = WallDetector(), WallEstimator()
+    pending = []                            # (delivery time, frame)
+    errs_x, errs_psi = [], []
+    for k in range(0, 301):                 # 6 s
+        t = k * DT
+        s, x_true, psi_true = sonar_truth(p, yaw)
+        if k % 25 == 0:                     # 2 Hz capture
+            eta = np.array([s[0], s[1], 3.0, 0.0, 0.0, yaw])
+            pending.append((t + 0.2, renderer.render(t, eta, world)))
+        feed(est, t, u, v, r)
+        while pending and pending[0][0] <= t + 1e-9:
+            _, frame = pending.pop(0)
+            f = det.detect(frame, est.predicted_at(frame.t))
+            assert f.accepted, f.reason
+            est.on_fix(f)
+        e = est.propagate(t)
+        if t >= 0.2:
+            assert e.valid
+            errs_x.append(e.x - x_true)
+            errs_psi.append(math.degrees(e.psi - psi_true))
+        for _ in range(sub):                # move the true vehicle on
+            c, sn = math.cos(yaw), math.sin(yaw)
+            p = p + (DT / sub) * np.array([c * u - sn * v, sn * u + c * v])
+            yaw += (DT / sub) * r
+    x_err = np.abs(errs_x)
+    assert x_err.max() < 0.03, x_err.max()             # measured 1.7 cm (edge bias)
+    assert np.abs(errs_psi).max() < 0.5                # measured 0.08 deg
+    # the vehicle closed on the wall by more than a metre meanwhile
+    assert sonar_truth(p, yaw)[1] < 3.0
