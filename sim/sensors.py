@@ -289,6 +289,8 @@ class SensorSuite:
         """
         if not isinstance(t, (int, float, np.integer, np.floating)) or not math.isfinite(t):
             raise ValueError(f"SensorSuite.sample: t={t!r} is not a finite number")
+        if not isinstance(world, World):
+            raise ValueError(f"SensorSuite.sample: world must be a sim.world.World, got {type(world).__name__}")
         e_now = self._vector("eta", eta)
         n_now = self._vector("nu", nu)
         now_ms = int(round(t * 1000.0))

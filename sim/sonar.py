@@ -654,6 +654,8 @@ class SonarRenderer:
             ``truth = WallTruth(x, psi)`` for ``world.nearest_wall_ahead`` (None if none).
         """
         eta = self._check_pose(eta_sonar)
+        if not isinstance(world, World):
+            raise ValueError(f"SonarRenderer.render: world must be a sim.world.World, got {type(world).__name__}")
         if isinstance(t, bool) or not isinstance(t, (int, float, np.integer, np.floating)) \
                 or not math.isfinite(t):
             raise ValueError(f"SonarRenderer.render: t={t!r} is not a finite number")

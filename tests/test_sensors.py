@@ -233,6 +233,8 @@ def test_bad_state_or_time_is_rejected():
     suite.sample(1.0, ETA0, np.zeros(6), WORLD)
     with pytest.raises(ValueError, match="before the previous call"):
         suite.sample(0.5, ETA0, np.zeros(6), WORLD)
+    with pytest.raises(ValueError, match="world"):
+        suite.sample(2.0, ETA0, np.zeros(6), None)
     with pytest.raises(ValueError, match="rng"):
         SensorSuite(None, 3)
 

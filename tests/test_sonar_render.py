@@ -364,6 +364,8 @@ def test_render_rejects_a_bad_pose():
         r.render(0.0, np.zeros(3), World())
     with pytest.raises(ValueError, match="eta_sonar"):
         r.render(0.0, np.array([0, 0, np.nan, 0, 0, 0.0]), World())
+    with pytest.raises(ValueError, match="world"):
+        r.render(0.0, np.zeros(6), None)
     with pytest.raises(ValueError, match="rng"):
         SonarRenderer(None, 42)
 
