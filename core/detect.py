@@ -279,11 +279,12 @@ SEARCH_MERGE_GAP_BEAMS = 16
 SEARCH_MAX_BLOCKS = 4
 
 
-def _first_crossings(beam_major: np.ndarray, cfg: DetectorConfig
+def _first_crossings(range_major: np.ndarray, cfg: DetectorConfig
                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """First bin above the threshold in each row (beam) of a beam-major image, smoothed.
+    """First bin above the threshold in each beam (column) of a range-major image, smoothed.
 
-    The search walks outwards in range in chunks (``SEARCH_CHUNK_BINS`` bins, doubling) and smooths
+    Each window is transposed to beam-major (a contiguous row per beam, so the search is an
+    ``argmax`` per row) only when the search reaches it. The search walks outwards in range in chunks (``SEARCH_CHUNK_BINS`` bins, doubling) and smooths
     only the chunk (plus the kernel's half-width on each side, so the values are exactly
     those of smoothing the whole image) over the blocks of adjacent beams that have no
     return yet: it stops as soon as every beam has one. Cost therefore scales with the range
@@ -293,7 +294,7 @@ def _first_crossings(beam_major: np.ndarray, cfg: DetectorConfig
 
     Parameters
     ----------
-    beam_major : ndarray, shape (n_beams, n_bins), uint8
+    range_major : ndarray, shape (n_bins, n_beams), uint8 (rows may be strided)
     cfg : DetectorConfig  (smooth_px, smooth_mode, threshold)
 
     Returns
@@ -301,7 +302,7 @@ def _first_crossings(beam_major: np.ndarray, cfg: DetectorConfig
     idx : ndarray (n_beams,) int64   bin of the first crossing, -1 if none
     i0, i1 : ndarray (n_beams,) float64   smoothed intensity of the bin before and at idx
     """
-    nbeam, nbin = beam_major.shape
+    nbin, nbeam = range_major.shape
     k = cfg.smooth_px
     half = k // 2
     ksize = (k, k) if cfg.smooth_mode == "2d" else (k, 1)  # (along range, across beams)
@@ -322,7 +323,8 @@ def _first_crossings(beam_major: np.ndarray, cfg: DetectorConfig
         lo, hi = max(0, a - margin), min(nbin, b + half)
         for b_lo, b_hi in runs:
             blo, bhi = max(0, b_lo - half), min(nbeam, b_hi + half)
-            win = beam_major[blo:bhi, lo:hi]
+            # beam-major window (one contiguous row per beam), transposed only as needed
+            win = cv2.transpose(range_major[lo:hi, blo:bhi])
             if k:
                 win = cv2.GaussianBlur(win, ksize, 0, borderType=cv2.BORDER_REPLICATE)
             # rows b_lo..b_hi of the block, columns a..b of the chunk
@@ -406,8 +408,7 @@ def first_returns(frame: SonarFrame, cfg: DetectorConfig) -> np.ndarray:
     crop = img[k0:k1, c0:c1]
     if crop.strides[1] != 1:  # cv2 needs contiguous rows; a gated crop of a C array has them
         crop = np.ascontiguousarray(crop)
-    beam_major = cv2.transpose(crop)  # (n_beams_c, n_bins_c), range contiguous
-    idx, i0, i1 = _first_crossings(beam_major, cfg)
+    idx, i0, i1 = _first_crossings(crop, cfg)
     rows = np.flatnonzero(idx >= 0)
     idx, i0, i1 = idx[rows], i0[rows], i1[rows]
     thr = cfg.threshold
