@@ -2,23 +2,24 @@
 
     .venv/bin/python bench/bench_run.py [--repeats N] [--seeds N] [--duration S]
 
-Measures, in one process and interleaved so machine load hits both alike:
+Measures, in one process, interleaved so that machine load hits both alike:
 
-* baseline: the simulator alone (dynamics + sensors + sonar rendering, no core) stepped for
-  the scenario's duration with the thrusters disarmed, and the bare RK4 dynamics alone;
-* run: the full lockstep run (simulator + engine: detection, fusion, control) of paper-calm.
+* run: the full lockstep run of paper-calm (simulator + engine: intake, detection, fusion,
+  control), its time split between the simulator's ``advance`` (dynamics, sensors, sonar
+  rendering) and the engine's ``tick``;
+* baseline: the bare RK4 dynamics of the same vehicle stepped for the same duration.
 
-Reports the median wall time of ``--repeats`` runs of each, the real-time factor
-(simulated seconds / wall seconds) and the ratio of the run to the baselines. A warm-up run
-first pays numba's JIT compilation (not counted). With ``--seeds N`` it also runs paper-calm
-and paper-waves over seeds 1..N and prints the metrics table used in the README.
+Reports medians of ``--repeats`` runs, wall time and CPU time of this process, the real-time
+factor (simulated seconds / elapsed seconds) and the ratio of the run to the baseline. A
+warm-up run first pays numba's JIT compilation (not counted). With ``--seeds N`` it also
+runs paper-calm and paper-waves over seeds 1..N and prints the metrics table in the README.
 
-Timings on a shared machine are noisy: compare medians and ratios, not single figures.
+Timings on a shared machine are noisy: compare medians and ratios, not single figures; the
+CPU-time figures are less sensitive to other processes than the wall-time ones.
 """
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import os
 import statistics
 import sys
@@ -28,77 +29,80 @@ import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
-from core.clock import run_lockstep  # noqa: E402
 from core.engine import Engine  # noqa: E402
 from core.runner import run_scenario  # noqa: E402
 from sim.scenario import build, load_scenario  # noqa: E402
 
 
-def time_run(sc, seed: int, duration: float) -> float:
+def time_run(sc, seed: int, duration: float) -> tuple[float, float, float, float]:
+    """Full lockstep run. Returns (wall s, CPU s, wall s in advance, wall s in tick)."""
     sim, link, cfg = build(sc, seed)
     eng = Engine(link, cfg)
     eng.command({"op": "arm"})
-    t0 = time.perf_counter()
-    run_lockstep(eng, link, duration)
-    return time.perf_counter() - t0
-
-
-def time_sim_only(sc, seed: int, duration: float) -> float:
-    # the vehicle parked at the setpoint pose (2.5 m, square on, 0.75 m deep): the sonar sees
-    # the same scene as during servoing (rendering cost depends on the scene: at 0.2 m depth
-    # the free surface fills the vertical aperture and costs several times more)
-    sp = sc.setpoint
-    sc = dataclasses.replace(sc, x0=sp.x_d, psi0_deg=sp.psi_d_deg, z0=sp.z_d)
-    sim, link, cfg = build(sc, seed)
     period = cfg.period_s
     n = int(round(duration / period))
-    t0 = time.perf_counter()
+    t_adv = t_tick = 0.0
+    pc = time.perf_counter
+    w0, c0 = pc(), time.process_time()
     for _ in range(n):
+        a = pc()
         link.advance(period)
-        link.poll()
-    return time.perf_counter() - t0
+        b = pc()
+        eng.tick()
+        t_adv += b - a
+        t_tick += pc() - b
+    return pc() - w0, time.process_time() - c0, t_adv, t_tick
 
 
-def time_dynamics_only(sc, seed: int, duration: float) -> float:
+def time_dynamics_only(sc, seed: int, duration: float) -> tuple[float, float]:
+    """The bare RK4 integrator of the same vehicle. Returns (wall s, CPU s)."""
     sim, link, cfg = build(sc, seed)
-    model = sim._model  # the bare RK4 integrator of the same vehicle
+    model = sim._model
     n = int(round(duration / sim.dt))
-    t0 = time.perf_counter()
+    w0, c0 = time.perf_counter(), time.process_time()
     for _ in range(n):
         model.step()
-    return time.perf_counter() - t0
+    return time.perf_counter() - w0, time.process_time() - c0
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--repeats", type=int, default=5)
-    ap.add_argument("--duration", type=float, default=None, help="simulated s (default: scenario's 120 s)")
+    ap.add_argument("--duration", type=float, default=None, help="simulated s (default: the scenario's 120 s)")
     ap.add_argument("--seeds", type=int, default=0, help="also score both scenarios over seeds 1..N")
     args = ap.parse_args(argv)
     sc = load_scenario("paper-calm")
     dur = args.duration or sc.duration_s
     time_run(sc, 1, 2.0)  # warm-up: numba JIT of dynamics, sonar, detector
-    runs, sims, dyns = [], [], []
-    for i in range(args.repeats):
+    runs, dyns = [], []
+    for _ in range(args.repeats):
         dyns.append(time_dynamics_only(sc, 1, dur))
-        sims.append(time_sim_only(sc, 1, dur))
         runs.append(time_run(sc, 1, dur))
-    md, ms, mr = statistics.median(dyns), statistics.median(sims), statistics.median(runs)
     try:
         load = os.getloadavg()
     except OSError:
         load = (float("nan"),) * 3
+
+    def med(vals, i):
+        return statistics.median(v[i] for v in vals)
+
+    w, c, adv, tick = (med(runs, i) for i in range(4))
+    dw, dc = med(dyns, 0), med(dyns, 1)
     print(f"paper-calm, {dur:g} s simulated, {args.repeats} interleaved repeats, "
           f"{os.cpu_count()} CPUs, load average {load[0]:.1f} {load[1]:.1f} {load[2]:.1f}")
-    print(f"  dynamics only (RK4, 10 ms)   median {md:7.3f} s  = {dur / md:8.0f}x real time")
-    print(f"  simulator only (no core)     median {ms:7.3f} s  = {dur / ms:8.1f}x real time")
-    print(f"  full run (sim + engine)      median {mr:7.3f} s  = {dur / mr:8.1f}x real time "
-          f"(min {min(runs):.3f}, max {max(runs):.3f})")
-    print(f"  ratio full run / simulator only = {mr / ms:.2f}; core share of the run "
-          f"= {(mr - ms) / mr * 100:.0f} %; full run / dynamics only = {mr / md:.0f}")
+    print(f"  full run (sim + engine)   wall median {w:7.3f} s = {dur / w:6.1f}x real time "
+          f"(min {min(r[0] for r in runs):.3f}, max {max(r[0] for r in runs):.3f}) | "
+          f"CPU median {c:7.3f} s = {dur / c:6.1f}x")
+    print(f"    simulator advance {adv:7.3f} s ({adv / (adv + tick) * 100:.0f} %), engine tick "
+          f"{tick:7.3f} s ({tick / (adv + tick) * 100:.0f} %) = {tick / (dur * 50) * 1e6:.0f} us "
+          f"per 50 Hz tick")
+    print(f"  baseline: dynamics only (RK4 10 ms) wall median {dw:7.3f} s = {dur / dw:6.0f}x | "
+          f"CPU {dc:7.3f} s")
+    print(f"  ratio full run / dynamics only: wall {w / dw:.0f}, CPU {c / dc:.0f}")
     if args.seeds:
         keys = ("ex_max_m", "epsi_max_deg", "ez_max_m", "eydot_max_mps", "ex_rms_m",
-                "min_wall_distance_m", "fixes_rejected", "saturation_fraction", "realtime_factor")
+                "min_wall_distance_m", "fixes_rejected", "saturation_fraction",
+                "realtime_factor", "realtime_factor_cpu")
         for name in ("paper-calm", "paper-waves"):
             scn = load_scenario(name)
             rows = []

@@ -126,11 +126,12 @@ def run_scenario(scenario: Any, seed: int | None = None, duration: float | None 
             sat_ticks += 1
         k += 1
 
-    w0 = time.perf_counter()
+    w0, c0 = time.perf_counter(), time.process_time()
     try:
         ticks = run_lockstep(engine, link, dur, on_tick)
     finally:
         wall_time = time.perf_counter() - w0
+        cpu_time = time.process_time() - c0
     rows = rows[:min(k, n)]
     t = rows[:, 0]
     m = t >= settle - 1e-9
@@ -163,6 +164,8 @@ def run_scenario(scenario: Any, seed: int | None = None, duration: float | None 
                                            if m.any() else math.nan),
         "ticks": ticks, "wall_time_s": wall_time,
         "realtime_factor": dur / wall_time if wall_time > 0 else math.inf,
+        # CPU time of this process: less sensitive than wall time to other load on the machine
+        "cpu_time_s": cpu_time, "realtime_factor_cpu": dur / cpu_time if cpu_time > 0 else math.inf,
     }
     if rec is not None:
         rec.write("summary", engine.t, summary)
@@ -202,7 +205,8 @@ def format_summary(s: dict) -> str:
         f"  closest to wall {s['min_wall_distance_m']:.2f} m; fixes {s['fixes_accepted']} accepted, "
         f"{s['fixes_rejected']} rejected; saturated {s['saturation_fraction'] * 100:.1f} % of ticks; "
         f"final mode {s['final_mode']}",
-        f"  wall time {s['wall_time_s']:.2f} s = {s['realtime_factor']:.0f}x real time",
+        f"  wall time {s['wall_time_s']:.2f} s = {s['realtime_factor']:.0f}x real time "
+        f"(CPU {s['cpu_time_s']:.2f} s = {s['realtime_factor_cpu']:.0f}x)",
     ]
     return "\n".join(lines)
 
