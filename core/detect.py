@@ -37,6 +37,10 @@ HOUGH_PSI_MAX_DEG = 85.0
 HOUGH_COARSE_DEG, HOUGH_COARSE_M = 2.0, 0.05
 HOUGH_FINE_DEG, HOUGH_FINE_M = 0.1, 0.005
 HOUGH_FINE_SPAN_DEG, HOUGH_FINE_SPAN_M = 2.0, 0.10
+_HOUGH_COARSE_PSIS = np.radians(np.arange(-HOUGH_PSI_MAX_DEG, HOUGH_PSI_MAX_DEG + 1e-9,
+                                          HOUGH_COARSE_DEG))
+_HOUGH_FINE_OFFSETS = np.radians(np.arange(-HOUGH_FINE_SPAN_DEG, HOUGH_FINE_SPAN_DEG + 1e-9,
+                                           HOUGH_FINE_DEG))
 
 
 # --------------------------------------------------------------------------------------------
@@ -551,7 +555,7 @@ def _hough_pass(p: np.ndarray, psis: np.ndarray, rho_lo: float, rho_hi: float, d
     """One Hough accumulation of points p (N, 2) over angles psis (n_psi,) and rho cells of
     ``drho`` in [rho_lo, rho_hi); returns the peak cell's (psi, rho centre, votes)."""
     cs = np.stack([np.cos(psis), -np.sin(psis)]).astype(np.float32)       # (2, n_psi)
-    rho = p.astype(np.float32) @ cs                                          # (N, n_psi)
+    rho = p @ cs                                                             # (N, n_psi)
     n_rho = max(1, int(math.ceil((rho_hi - rho_lo) / drho)))
     ir = np.floor((rho - np.float32(rho_lo)) * np.float32(1.0 / drho)).astype(np.int32)
     valid = (ir >= 0) & (ir < n_rho)
@@ -569,14 +573,13 @@ def fit_hough(pts: np.ndarray) -> tuple[np.ndarray, float] | None:
     fine 0.1 deg x 5 mm over +-2 deg, +-10 cm around the coarse peak. The answer is the
     centre of the fine peak cell (no refit: a plain Hough line does not weigh the noise).
     """
-    p = np.asarray(pts, dtype=np.float64)
+    p = np.asarray(pts, dtype=np.float32)
     if p.shape[0] < 2:
         return None
     r = np.hypot(p[:, 0], p[:, 1])
-    psis = np.radians(np.arange(-HOUGH_PSI_MAX_DEG, HOUGH_PSI_MAX_DEG + 1e-9, HOUGH_COARSE_DEG))
-    psi0, rho0, _ = _hough_pass(p, psis, 0.0, float(r.max()) + HOUGH_COARSE_M, HOUGH_COARSE_M)
-    psis = psi0 + np.radians(np.arange(-HOUGH_FINE_SPAN_DEG, HOUGH_FINE_SPAN_DEG + 1e-9,
-                                       HOUGH_FINE_DEG))
+    psi0, rho0, _ = _hough_pass(p, _HOUGH_COARSE_PSIS, 0.0, float(r.max()) + HOUGH_COARSE_M,
+                                HOUGH_COARSE_M)
+    psis = psi0 + _HOUGH_FINE_OFFSETS
     psi1, rho1, _ = _hough_pass(p, psis, rho0 - HOUGH_FINE_SPAN_M, rho0 + HOUGH_FINE_SPAN_M,
                                 HOUGH_FINE_M)
     return np.array([math.cos(psi1), -math.sin(psi1)]), rho1
