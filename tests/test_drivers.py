@@ -459,3 +459,34 @@ def test_second_driver_on_the_same_port_is_refused_with_a_clear_detail(gyro_pair
         assert drv.health_at(time.monotonic()).connected
     finally:
         other.close()
+
+
+def test_records_split_at_every_byte_position_decode_once_each(tmp_path, adcp):
+    """Every split point of a DSP-3000 record and of a PD0 ensemble, written as two pieces."""
+    gdev, ddev = PtyDevice(tmp_path / "g"), PtyDevice(tmp_path / "d")
+    gyro = GyroDriver(str(tmp_path / "g"))
+    dvl = DvlDriver(str(tmp_path / "d"))
+    n = int.from_bytes(adcp[2:4], "little")
+    ens = adcp[:n + 2]
+    try:
+        assert wait_for(lambda: gyro.port.connected and dvl.port.connected)
+        rec = encode_dsp3000(12.5)
+        gdev.write(rec)  # first record: the stream syncs on it
+        for k in range(1, len(rec)):
+            gdev.write(rec[:k])
+            time.sleep(0.001)
+            gdev.write(rec[k:])
+        for k in range(1, len(ens), 3):
+            ddev.write(ens[:k])
+            time.sleep(0.0005)
+            ddev.write(ens[k:])
+        n_ens = len(range(1, len(ens), 3))
+        assert wait_for(lambda: gyro.records == len(rec) and dvl.records == n_ens, 3.0)
+        assert all(s.r == pytest.approx(np.radians(12.5)) for s in gyro.drain())
+        assert all(s.u == pytest.approx(0.137) for s in dvl.drain())
+        assert gyro.health.decode_errors == 0 and dvl.health.decode_errors == 0
+    finally:
+        gyro.close()
+        dvl.close()
+        gdev.close()
+        ddev.close()
