@@ -237,7 +237,10 @@ class MavlinkAutopilot:
         with self._state_lock:
             self._tau = np.array(tau, dtype=float).reshape(4)
             self._tau_t = time.monotonic()
-        self._send_manual()
+        try:
+            self._send_manual()
+        except OSError as e:  # transport down: never raise into the control loop
+            self.hb.note(f"send failed: {e}")
 
     def _current_manual(self, now: float) -> tuple[int, int, int, int]:
         with self._state_lock:
