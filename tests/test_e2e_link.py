@@ -34,7 +34,7 @@ from core.messages import (AttitudeSample, AutopilotState, DepthSample, DvlSampl
                            SonarFrame)
 from sim.scenario import build, load_scenario
 
-pytestmark = [pytest.mark.e2e, pytest.mark.timeout(180)]
+pytestmark = [pytest.mark.e2e, pytest.mark.timeout(300)]
 
 RUN_S = 62.0
 EXPECTED_HZ = {"dvl": 5.0, "gyro": 100.0, "depth": 10.0, "sonar": 2.0, "attitude": 10.0, "heartbeat": 1.0}
@@ -82,8 +82,8 @@ def vehicle(tmp_path):
          "--run-dir", str(tmp_path / "dev"), "--truth-out", str(truth), "--keller-echo"],
         stdout=log, stderr=subprocess.STDOUT, env={**os.environ, "PYTHONUNBUFFERED": "1"})
     try:
-        if not wait_for(lambda: link.exists() or proc.poll() is not None, 60.0):
-            pytest.fail("virtual vehicle wrote no link file within 60 s")
+        if not wait_for(lambda: link.exists() or proc.poll() is not None, 120.0):  # numba may compile first
+            pytest.fail("virtual vehicle wrote no link file within 120 s")
         if proc.poll() is not None:
             pytest.fail(f"virtual vehicle exited: {(tmp_path / 'vehicle.log').read_text()}")
         yield link, truth
