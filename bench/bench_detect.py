@@ -154,8 +154,9 @@ def ransac_vs_skimage(repeats: int) -> None:
           f"{iters} hypotheses, tol {tol} m, median of {repeats} interleaved runs")
     print(f"   core.detect.fit_ransac        {t_ours:8.3f} ms   RMS error over 20 seeds: "
           f"x {rms(e_ours[:, 0]) * 100:.2f} cm, psi {rms(e_ours[:, 1]):.3f} deg")
-    print(f"   skimage {skimage.__version__:<8} ransac+LineModelND {t_sk:8.3f} ms   RMS error over 20 "
-          f"seeds: x {rms(e_sk[:, 0]) * 100:.2f} cm, psi {rms(e_sk[:, 1]):.3f} deg")
+    print(f"   skimage {skimage.__version__:<8} ransac+LineModelND {t_sk:8.3f} ms   "
+          f"RMS error over 20 seeds: x {rms(e_sk[:, 0]) * 100:.2f} cm, "
+          f"psi {rms(e_sk[:, 1]):.3f} deg")
     print(f"   speed-up {t_sk / t_ours:.1f}x wall clock, {c_sk / c_ours:.1f}x CPU time "
           f"({c_ours:.3f} vs {c_sk:.3f} ms)  (trials run by skimage: {trials[0]} = "
           f"{repeats} x {iters})")

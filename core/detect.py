@@ -142,7 +142,8 @@ class DetectorConfig:
         set_ = object.__setattr__
         k = _integer("smooth_px", self.smooth_px)
         if k != 0 and (k < 3 or k > 31 or k % 2 == 0):
-            raise ValueError(f"smooth_px: {k} is not allowed, use 0 (none) or an odd size in [3, 31]")
+            raise ValueError(f"smooth_px: {k} is not allowed, use 0 (none) or an odd size "
+                             "in [3, 31]")
         set_(self, "smooth_px", k)
         if self.smooth_mode not in SMOOTH_MODES:
             raise ValueError(f"smooth_mode: {self.smooth_mode!r} is not one of {SMOOTH_MODES}")
@@ -288,10 +289,11 @@ def _first_crossings(range_major: np.ndarray, cfg: DetectorConfig
     """First bin above the threshold in each beam (column) of a range-major image, smoothed.
 
     Each window is transposed to beam-major (a contiguous row per beam, so the search is an
-    ``argmax`` per row) only when the search reaches it. The search walks outwards in range in chunks (``SEARCH_CHUNK_BINS`` bins, doubling) and smooths
-    only the chunk (plus the kernel's half-width on each side, so the values are exactly
-    those of smoothing the whole image) over the blocks of adjacent beams that have no
-    return yet: it stops as soon as every beam has one. Cost therefore scales with the range
+    ``argmax`` per row) only when the search reaches it. The search walks outwards in range
+    in chunks (``SEARCH_CHUNK_BINS`` bins, doubling) and smooths only the chunk (plus the
+    kernel's half-width on each side, so the values are exactly those of smoothing the whole
+    image) over the blocks of adjacent beams that have no return yet: it stops as soon as
+    every beam has one. Cost therefore scales with the range
     of the farthest first return, not the frame's size. A beam whose gated range starts above
     the threshold (ring-down or the vehicle's own structure running past ``min_range_m``)
     only counts a return after it has dropped below the threshold once.

@@ -167,7 +167,8 @@ def test_fix_rejected_when_wall_jumps_1m():
     assert first.accepted and first.reason == "ok"
     jumped = det.detect(render(3.5, 0.0, seed=2, t=0.5), predicted=(first.x, first.psi))
     assert not jumped.accepted
-    assert jumped.reason.startswith("jump 1.0") and jumped.reason.endswith("m > 0.50 m"), jumped.reason
+    assert jumped.reason.startswith("jump 1.0"), jumped.reason
+    assert jumped.reason.endswith("m > 0.50 m"), jumped.reason
     assert jumped.x == pytest.approx(3.5, abs=0.05)   # the fit itself is fine, only implausible
     # without a prediction the last accepted fix is the reference
     again = det.detect(render(3.5, 0.0, seed=3, t=1.0))
