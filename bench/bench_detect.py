@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import platform
 import statistics
 import sys
@@ -181,8 +182,10 @@ def main() -> None:
         cv2.setNumThreads(args.threads)
     print(f"python {platform.python_version()}, numpy {np.__version__}, cv2 {cv2.__version__} "
           f"({cv2.getNumThreads()} threads), {platform.processor() or platform.machine()}")
+    print("load average (1, 5, 15 min): %.2f %.2f %.2f" % os.getloadavg())
     end_to_end(args.repeats)
     ransac_vs_skimage(args.ransac_repeats)
+    print("load average (1, 5, 15 min): %.2f %.2f %.2f" % os.getloadavg())
 
 
 if __name__ == "__main__":
