@@ -49,7 +49,7 @@ DETECTOR_KEYS = ("threshold", "min_range_m", "ransac_tol_m", "ransac_iters", "mi
 SETPOINT_KEYS = tuple(SETPOINT_BOUNDS)
 GAIN_KEYS = tuple(GAIN_BOUNDS)
 NAV_DEVICES = ("dvl", "gyro", "depth")
-HEALTH_CHECK_S = 0.1  # link health (connected flags) is polled at 10 Hz, not every tick
+HEALTH_CHECK_S = 0.25  # link health (connected flags) is polled at 4 Hz, not every tick
 
 
 @dataclass(frozen=True, slots=True)

@@ -27,7 +27,7 @@ CSV_COLUMNS = ("t", "mode", "x_true", "x_est", "x_d", "psi_true_deg", "psi_est_d
                "z_true", "z_est", "z_d", "ydot_true", "ydot_est", "ydot_d", "X", "Y", "Z", "N")
 
 
-def true_wall_state(eta: np.ndarray, nu: np.ndarray, wall: Any, lever_x: float = LEVER_X
+def true_wall_state(eta, nu, wall: Any, lever_x: float = LEVER_X
                     ) -> tuple[float, float, float, float]:
     """True (x, psi, z, ydot) from the simulator's state.
 
@@ -48,12 +48,15 @@ def true_wall_state(eta: np.ndarray, nu: np.ndarray, wall: Any, lever_x: float =
     # v_s = v + omega x (l, 0, 0) = (u, v + l r, w - l q)
     R00, R01, R02 = cp * ct, cp * st * sf - sp * cf, cp * cf * st + sp * sf
     R10, R11, R12 = sp * ct, sf * st * sp + cp * cf, st * sp * cf - cp * sf
-    ps = (n + R00 * lever_x, e + R10 * lever_x)
-    vs = (u, v + lever_x * r, w - lever_x * q)
-    vn = R00 * vs[0] + R01 * vs[1] + R02 * vs[2]
-    ve = R10 * vs[0] + R11 * vs[1] + R12 * vs[2]
-    al = wall.along
-    return (wall.distance(ps), wall.relative_yaw(psi), z, float(al[0] * vn + al[1] * ve))
+    psn, pse = n + R00 * lever_x, e + R10 * lever_x
+    vs1, vs2 = v + lever_x * r, w - lever_x * q
+    vn = R00 * u + R01 * vs1 + R02 * vs2
+    ve = R10 * u + R11 * vs1 + R12 * vs2
+    a = math.radians(wall.normal_deg)
+    nn, ne = math.cos(a), math.sin(a)          # wall normal into the wall, NED
+    dist = nn * (wall.point[0] - psn) + ne * (wall.point[1] - pse)
+    rel = (psi - a + math.pi) % (2.0 * math.pi) - math.pi
+    return dist, rel, z, -ne * vn + nn * ve    # along = z x n = (-sin a, cos a)
 
 
 def _moving_average(a: np.ndarray, n: int) -> np.ndarray:
@@ -117,12 +120,12 @@ def run_scenario(scenario: Any, seed: int | None = None, duration: float | None 
         x, psi, z, yd = true_wall_state(simulator.eta, simulator.nu, wall)
         est = eng.estimate
         sp = eng.follower.setpoint
-        tau = eng.tau
+        tau = eng.tau.tolist()
         if k < n:
             rows[k] = (t, x, est.x, sp.x_d, math.degrees(psi), math.degrees(est.psi), sp.psi_d_deg,
                        z, est.z, sp.z_d, yd, est.ydot, sp.ydot_d, tau[0], tau[1], tau[2], tau[3])
             modes.append(eng.mode)
-        if eng.saturated.any() and eng.mode not in ("DISARMED", "FAILSAFE"):
+        if True in eng.saturated.tolist() and eng.mode not in ("DISARMED", "FAILSAFE"):
             sat_ticks += 1
         k += 1
 
