@@ -370,6 +370,14 @@ class SonarRenderer:
         self._gain = 1.0 / self._reference_peak(w)
         self._ray_weight = np.tile(w, nb) * self._gain
         self._static = self._static_image()
+        r = cfg.range_start + (np.arange(nr) + 0.5) * cfg.bin_m
+        self._col = (cfg.background_level + cfg.ringdown_level * np.exp(
+            -3.0 * (r - cfg.range_start) / cfg.ringdown_length)).astype(np.float32)
+        body = self._static - self._col[:, None]
+        self._body_idx = np.flatnonzero(body > 0.0)
+        self._body_val = body.reshape(-1)[self._body_idx]
+        self._extra = np.zeros((nr, nb), np.float32)    # sparse additions, reset after use
+        self._flag = np.zeros(nr, np.bool_)              # rows with additions
         self._mean = np.empty((nr, nb), np.float32)
         self._inten = np.empty((nr, nb), np.float32)
         self._lut = _log_lut(cfg.db_min, cfg.db_max)
@@ -428,9 +436,11 @@ class SonarRenderer:
         return img.astype(np.float32)
 
     # ----------------------------------------------------------------- geometry
-    def _hits(self, p: np.ndarray, d: np.ndarray, dd: np.ndarray, world: World
+    def _hits_numpy(self, p: np.ndarray, d: np.ndarray, dd: np.ndarray, world: World
               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Nearest hit of every ray (ray/plane and ray/cylinder intersections).
+        """Nearest hit of every ray (ray/plane and ray/cylinder intersections), numpy.
+
+        The readable reference for :func:`_hits_nb` (what :meth:`_hits` runs).
 
         Parameters
         ----------
@@ -514,9 +524,11 @@ class SonarRenderer:
             strength = refl_best * cos_best ** cfg.cos_exponent
         return t_best, strength, span
 
-    def _deposits(self, t_hit: np.ndarray, strength: np.ndarray, span: np.ndarray
+    def _deposits_numpy(self, t_hit: np.ndarray, strength: np.ndarray, span: np.ndarray
                   ) -> tuple[np.ndarray, np.ndarray]:
-        """Flat pixel indices and intensities of every ray's echo (before speckle).
+        """Flat pixel indices and intensities of every ray's echo (before speckle), numpy.
+
+        The readable reference for :func:`_deposits_nb` (what :meth:`_deposits` runs).
 
         A ray's echo is spread uniformly over its slice's range span (sub-sampled, at most
         ``_MAX_SPLAT`` points) and each point's one-bin pulse ``[r, r + bin_m]`` is shared
@@ -552,6 +564,41 @@ class SonarRenderer:
         val = np.concatenate([amp * (1.0 - frac), amp * frac])
         keep = (idx >= 0) & (idx < nr * nb)
         return idx[keep], val[keep].astype(np.float32)
+
+    def _hits(self, p: np.ndarray, d: np.ndarray, dd: np.ndarray, world: World
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Nearest hit of every ray: see :meth:`_hits_numpy` (same result, compiled)."""
+        cfg = self.config
+        walls = []
+        for w in world.walls:
+            dist = w.distance(p[:2])
+            if dist <= 0.0:
+                continue  # behind the face: walls are seen from the water side only
+            nx, ny = w.n
+            ax, ay = w.along
+            s0 = ax * (p[0] - w.point[0]) + ay * (p[1] - w.point[1])
+            walls.append((nx, ny, dist, ax, ay, s0, w.half_length, w.reflectivity))
+        posts = []
+        for post in getattr(world, "posts", ()):
+            ox, oy = p[0] - post.point[0], p[1] - post.point[1]
+            if ox * ox + oy * oy - post.radius ** 2 > 0.0:   # not inside the post
+                posts.append((ox, oy, post.radius, post.reflectivity))
+        n = d.shape[1]
+        t_hit, strength, span = np.empty(n), np.empty(n), np.empty(n)
+        _hits_nb(np.ascontiguousarray(p, dtype=np.float64), np.ascontiguousarray(d), np.ascontiguousarray(dd),
+                 np.array(walls, dtype=np.float64).reshape(-1, 8),
+                 np.array(posts, dtype=np.float64).reshape(-1, 4), float(world.floor_depth),
+                 float(cfg.floor_reflectivity), float(cfg.surface_reflectivity),
+                 float(cfg.cos_exponent), float(self._de), t_hit, strength, span)
+        return t_hit, strength, span
+
+    def _deposits(self, t_hit: np.ndarray, strength: np.ndarray, span: np.ndarray
+                  ) -> tuple[np.ndarray, np.ndarray]:
+        """Echo deposits: see :meth:`_deposits_numpy` (same deposits, compiled, interleaved)."""
+        cfg = self.config
+        return _deposits_nb(t_hit, strength, span, self._ray_weight, self._ray_beam,
+                            float(cfg.range_start), float(cfg.bin_m), self.n_bins, self.n_beams,
+                            self._MAX_SPLAT)
 
     def _fish(self, t_hit: np.ndarray) -> list[tuple[slice, slice, np.ndarray]]:
         """Fish blobs nearer than their beam's first hit (fixed-size draws).
@@ -673,19 +720,40 @@ class SonarRenderer:
             off = int(self._rng_speckle.integers(0, self._pool.size - nr * nb + 1))
             fresh = self._speckle(self._rng_speckle, 2 * self.n_rays)
             speck = self._pool[off: off + nr * nb]
-            np.multiply(self._static, speck.reshape(nr, nb), out=inten)
+            speck2 = speck.reshape(nr, nb)
+            # pixel = col[row] * speck + extra; extra holds the sparse part: body bins, hit
+            # bins (fresh speckle), fish, sidelobes; flag marks the rows that have any
+            extra, flag = self._extra, self._flag
+            ex = extra.reshape(-1)
+            b_idx = self._body_idx
+            ex[b_idx] = self._body_val * speck[b_idx]
+            flag[b_idx // nb] = True
             sig = self._sig
             np.add.at(sig, idx, val)
-            flat = inten.reshape(-1)
             sel, rest = idx[: fresh.size], idx[fresh.size:]
-            flat[sel] = (self._static_flat[sel] + sig[sel]) * fresh[: sel.size]
+            col_sel = self._col[sel // nb]
+            ex[sel] = (self._static_flat[sel] + sig[sel]) * fresh[: sel.size] - col_sel * speck[sel]
             if rest.size:       # hits beyond the fresh budget (wide floor returns): pool speckle
-                flat[rest] = (self._static_flat[rest] + sig[rest]) * speck[rest]
+                ex[rest] = (self._static_flat[rest] - self._col[rest // nb] + sig[rest]) * speck[rest]
+            flag[idx // nb] = True
             sig[idx] = 0.0
             for rows, cols, patch in fish:
-                inten[rows, cols] += patch * speck.reshape(nr, nb)[rows, cols]
+                extra[rows, cols] += patch * speck2[rows, cols]
+                flag[rows] = True
             if leak is not None:
-                inten[leak[0]] += leak[1][:, None] * speck.reshape(nr, nb)[leak[0]]
+                extra[leak[0]] += leak[1][:, None] * speck2[leak[0]]
+                flag[leak[0]] = True
+            if not cfg.blur:
+                image = np.empty((nr, nb), np.uint8)
+                _fused_quantise_nb(self._col, speck2, extra, flag, self._lut,
+                                   cfg.beam_overlap and nb >= 3, image)
+                extra[flag] = 0.0
+                flag[:] = False
+                return self._frame(t, eta, world, image)
+            np.multiply(self._col[:, None], speck2, out=inten)
+            inten += extra
+            extra[flag] = 0.0
+            flag[:] = False
         else:
             mean = self._mean
             np.copyto(mean, self._static)
@@ -706,10 +774,126 @@ class SonarRenderer:
             overlap = False
         image = np.empty((nr, nb), np.uint8)
         _overlap_quantise_nb(inten, self._lut, overlap, image)
-        wall = world.nearest_wall_ahead(p[:2], float(eta[5]))
-        truth = None if wall is None else WallTruth(wall.distance(p[:2]), wall.relative_yaw(float(eta[5])))
+        return self._frame(t, eta, world, image)
+
+    def _frame(self, t: float, eta: np.ndarray, world: World, image: np.ndarray) -> SonarFrame:
+        """Wrap an image as a SonarFrame with the truth of the wall the head faces."""
+        p_xy, psi = eta[:2], float(eta[5])
+        wall = world.nearest_wall_ahead(p_xy, psi)
+        truth = None if wall is None else WallTruth(wall.distance(p_xy), wall.relative_yaw(psi))
         return SonarFrame(t=float(t), image=image, bearings=self.bearings,
-                          range_start=cfg.range_start, bin_m=cfg.bin_m, truth=truth, source="sim")
+                          range_start=self.config.range_start, bin_m=self.config.bin_m,
+                          truth=truth, source="sim")
+
+
+@njit(cache=True, nogil=True)
+def _hits_nb(p, d, dd, walls, posts, floor, floor_refl, surf_refl, cos_n, de,
+             t_out, s_out, span_out):  # pragma: no cover - compiled
+    """Compiled :meth:`SonarRenderer._hits_numpy`.
+
+    walls (n_w, 8): nx, ny, dist, ax, ay, s0 (along-wall coordinate of the head), half
+    length, reflectivity; posts (n_p, 4): ox, oy (head - axis), radius, reflectivity.
+    Outputs (n_rays,): range of the nearest hit (inf for none), strength, span.
+    """
+    n = d.shape[1]
+    px, py, pz = p[0], p[1], p[2]
+    for i in range(n):
+        dx, dy, dz = d[0, i], d[1, i], d[2, i]
+        ex, ey, ez = dd[0, i], dd[1, i], dd[2, i]
+        t_best = np.inf
+        cos_b = 0.0
+        nde_b = 0.0
+        refl_b = 0.0
+        for j in range(walls.shape[0]):
+            nx, ny = walls[j, 0], walls[j, 1]
+            den = nx * dx + ny * dy
+            if den <= 1e-9:
+                continue
+            t = walls[j, 2] / den
+            qz = pz + t * dz
+            if qz < 0.0 or qz > floor:
+                continue
+            hl = walls[j, 6]
+            if hl < np.inf and abs(walls[j, 5] + t * (walls[j, 3] * dx + walls[j, 4] * dy)) > hl:
+                continue
+            if t < t_best:
+                t_best, cos_b, nde_b, refl_b = t, den, nx * ex + ny * ey, walls[j, 7]
+        a = dx * dx + dy * dy
+        for j in range(posts.shape[0]):
+            if a <= 1e-12:
+                break
+            ox, oy, rad = posts[j, 0], posts[j, 1], posts[j, 2]
+            bq = 2.0 * (dx * ox + dy * oy)
+            c = ox * ox + oy * oy - rad * rad
+            disc = bq * bq - 4.0 * a * c
+            if disc < 0.0:
+                continue
+            t = (-bq - np.sqrt(disc)) / (2.0 * a)
+            if t <= 0.0:
+                continue
+            qz = pz + t * dz
+            if qz < 0.0 or qz > floor:
+                continue
+            nx, ny = -(ox + t * dx) / rad, -(oy + t * dy) / rad
+            if t < t_best:
+                t_best, cos_b, nde_b, refl_b = t, abs(nx * dx + ny * dy), nx * ex + ny * ey, posts[j, 3]
+        if pz < floor and dz > 1e-9:
+            t = (floor - pz) / dz
+            if t < t_best:
+                t_best, cos_b, nde_b, refl_b = t, dz, ez, floor_refl
+        if pz > 0.0 and dz < -1e-9:
+            t = -pz / dz
+            if t < t_best:
+                t_best, cos_b, nde_b, refl_b = t, -dz, -ez, surf_refl
+        t_out[i] = t_best
+        if t_best < np.inf:
+            span_out[i] = t_best * abs(nde_b) / max(cos_b, 1e-9) * de
+            s_out[i] = refl_b * (cos_b if cos_n == 1.0 else cos_b ** cos_n)
+        else:
+            span_out[i] = 0.0
+            s_out[i] = 0.0
+
+
+@njit(cache=True, nogil=True)
+def _deposits_nb(t_hit, strength, span, ray_weight, ray_beam, range_start, bin_m, n_r, n_b,
+                 max_splat):  # pragma: no cover - compiled
+    """Compiled :meth:`SonarRenderer._deposits_numpy`: (idx int64, val float32) per deposit."""
+    n = t_hit.shape[0]
+    m = np.zeros(n, np.int64)
+    total = 0
+    for i in range(n):
+        f = (t_hit[i] - range_start) / bin_m
+        if f > -1.0 and f < n_r:      # False for inf and NaN
+            mi = int(np.ceil(span[i] / bin_m))
+            m[i] = min(max(mi, 1), max_splat)
+            total += m[i]
+    idx = np.empty(2 * total, np.int64)
+    val = np.empty(2 * total, np.float32)
+    n_pix = n_r * n_b
+    c = 0
+    for i in range(n):
+        mi = m[i]
+        if mi == 0:
+            continue
+        f0 = (t_hit[i] - range_start) / bin_m
+        sb = span[i] / bin_m
+        amp = strength[i] * ray_weight[i] / mi
+        beam = ray_beam[i]
+        for s in range(mi):
+            f = f0 + sb * ((s + 0.5) / mi - 0.5) if mi > 1 else f0
+            k = int(np.floor(f))
+            frac = f - k
+            j = k * n_b + beam
+            if 0 <= j < n_pix:
+                idx[c] = j
+                val[c] = amp * (1.0 - frac)
+                c += 1
+            j += n_b
+            if 0 <= j < n_pix:
+                idx[c] = j
+                val[c] = amp * frac
+                c += 1
+    return idx[:c], val[:c]
 
 
 @functools.lru_cache(maxsize=8)
@@ -733,6 +917,42 @@ def _log_lut(db_min: float, db_max: float) -> np.ndarray:
     lut[i >> np.uint32(16) == 1] = 0                       # sign bit set
     lut.flags.writeable = False
     return lut
+
+
+@njit(cache=True, nogil=True)
+def _fused_quantise_nb(col, speck, extra, flag, lut, overlap, out):  # pragma: no cover - compiled
+    """Speckled intensity ``col[k] * speck[k, b] (+ extra[k, b] where flag[k])``, then the
+    [1, 2, 1] / 4 beam overlap and log 8-bit quantisation, in one pass.
+
+    col (n_bins,) float32; speck, extra (n_bins, n_beams) float32; flag (n_bins,) bool;
+    out (n_bins, n_beams) uint8.
+    """
+    n_r, n_b = speck.shape
+    src = np.empty(n_b, np.float32)
+    row = np.empty(n_b, np.float32)
+    bits = row.view(np.uint32)
+    q, h = np.float32(0.25), np.float32(0.5)
+    for k in range(n_r):
+        c = col[k]
+        sp = speck[k]
+        if flag[k]:
+            ex = extra[k]
+            for b in range(n_b):
+                src[b] = c * sp[b] + ex[b]
+        else:
+            for b in range(n_b):
+                src[b] = c * sp[b]
+        if overlap:
+            row[0] = np.float32(0.75) * src[0] + q * src[1]
+            for b in range(1, n_b - 1):
+                row[b] = q * (src[b - 1] + src[b + 1]) + h * src[b]
+            row[n_b - 1] = q * src[n_b - 2] + np.float32(0.75) * src[n_b - 1]
+        else:
+            for b in range(n_b):
+                row[b] = src[b]
+        o = out[k]
+        for b in range(n_b):
+            o[b] = lut[bits[b] >> 15]
 
 
 @njit(cache=True, nogil=True)

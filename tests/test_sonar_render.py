@@ -429,3 +429,32 @@ def test_log_quantisation_is_within_one_level_of_the_exact_formula():
     assert abs(int(o[0, 2]) - lv(0.5 + 0.5e-3)) <= 1
     assert abs(int(o[0, 1]) - lv(0.25 + 0.75e-3)) <= 1
     assert abs(int(o[0, 0]) - lv(1e-3)) <= 1
+
+
+@pytest.mark.parametrize("case", ["tank_corner", "posts_floor_tilt", "gemini"])
+def test_compiled_geometry_matches_the_numpy_reference(case):
+    if case == "tank_corner":
+        cfg, world, eta = quiet(range_max=6.0), World.tank(10.0, 6.0, 3.0), pose(2.5, 0.8, psi_deg=45.0)
+    elif case == "posts_floor_tilt":
+        cfg = quiet(tilt_deg=15.0, range_max=10.0, bin_m=0.02, cos_exponent=2.0)
+        world = World(walls=(Wall((4.0, 0.0), 0.0, half_length=1.5), Wall((7.0, 0.0), 0.0)), floor_depth=3.0,
+                      posts=(Post((2.0, 0.3), 0.1), Post((2.5, -1.0), 0.2)))
+        eta = pose(z=1.0, psi_deg=-7.0, theta=0.05, phi=-0.03)
+    else:
+        cfg = quiet(range_start=0.0, range_max=25.0, bin_m=1.0 / 120.0)
+        world, eta = World(walls=(Wall((6.0, 1.0), 20.0),), floor_depth=4.0), pose(z=0.5, psi_deg=12.0)
+    r = SonarRenderer(cfg, np.random.default_rng(0))
+    from sim.sonar import sonar_rotation
+    R = sonar_rotation(*eta[3:])
+    d, dd = R @ r._dirs, R @ r._ddirs
+    ref = r._hits_numpy(eta[:3], d, dd, world)
+    got = r._hits(eta[:3], d, dd, world)
+    assert np.isfinite(ref[0]).sum() > 1000
+    for a, b in zip(ref, got):
+        assert np.allclose(a, b, rtol=1e-12, atol=1e-12, equal_nan=False)
+    img_ref = np.zeros(r.n_bins * r.n_beams)
+    img_got = np.zeros(r.n_bins * r.n_beams)
+    np.add.at(img_ref, *r._deposits_numpy(*ref))
+    np.add.at(img_got, *r._deposits(*got))
+    assert np.allclose(img_ref, img_got, rtol=1e-5, atol=1e-7)
+    assert img_got.sum() > 0
