@@ -486,15 +486,18 @@ class OculusServer:
         return O.encode_simple_ping(ping)
 
     def serve(self, frame, now: float | None = None) -> bool:
-        """Send one simulated frame to every client if the fired rate allows it now."""
-        now = time.monotonic() if now is None else now
+        """Send one simulated frame to every client if the fired ping rate allows it.
+
+        Decimation runs on the frames' capture times (the sonar's own clock), so pacing jitter
+        of the simulation loop never drops a frame that is due. ``now`` is unused (kept for
+        callers that pass the wall time)."""
         rate = self.rate_hz
         if rate <= 0 or not self._clients:
             return False
-        if now - self._last_ping_t < 0.9 / rate:
+        if frame.t - self._last_ping_t < 0.9 / rate:
             return False
         msg = self.encode(frame)
-        self._last_ping_t = now
+        self._last_ping_t = frame.t
         with self._lock:
             clients = list(self._clients)
         for c in clients:

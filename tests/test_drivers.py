@@ -349,8 +349,8 @@ def test_oculus_client_against_virtual_head_honours_range_and_rate_and_reconnect
         assert wait_for(lambda: head.fires >= 1, 3.0)
         assert head.range_m == 4.0 and head.rate_hz == 5.0
         t_end = time.monotonic() + 1.5
-        while time.monotonic() < t_end:  # the simulator renders at 20 Hz; the head decimates
-            head.serve(synthetic_frame())
+        while time.monotonic() < t_end:  # frames captured at 20 Hz; the head decimates to 5 Hz
+            head.serve(synthetic_frame(t=time.monotonic()))
             time.sleep(0.05)
         time.sleep(0.1)
         frames = cli.drain()
@@ -364,7 +364,7 @@ def test_oculus_client_against_virtual_head_honours_range_and_rate_and_reconnect
         assert wait_for(lambda: head.fires >= 2, 2.0)
         n = cli.frames
         for _ in range(4):
-            head.serve(synthetic_frame())
+            head.serve(synthetic_frame(t=time.monotonic()))
             time.sleep(0.21)
         assert wait_for(lambda: cli.frames >= n + 3, 1.0)
         h = cli.health_at(time.monotonic())

@@ -4,7 +4,7 @@
 the core stamps samples on arrival with time.monotonic(), so a sim speed-up would not be
 faithful). It serves the DVL (PD0) and DSP-3000 on ptys, the Keller 33X slave on a pty (with
 K-114 echo), the sonar as an Oculus head on TCP and the autopilot as an ArduSub-like MAVLink
-vehicle on UDP, and writes the link file. In this process the core is the real Engine on a
+vehicle on UDP (MAVLink 2 signed), and writes the link file. In this process the core is the real Engine on a
 HardwareLink built from that link file: every sample goes through the real drivers and
 codecs, thrust goes out as MANUAL_CONTROL and arming as COMMAND_LONG.
 
@@ -76,10 +76,13 @@ def wait_for(pred, timeout, step=0.05):
 def vehicle(tmp_path):
     link = tmp_path / "link.toml"
     truth = tmp_path / "truth.csv"
+    key = tmp_path / "mav.key"
+    key.write_bytes(os.urandom(32))  # MAVLink 2 signing on both ends
     log = open(tmp_path / "vehicle.log", "w")
     proc = subprocess.Popen(
         [sys.executable, "-m", "core.cli", "vehicle", "paper-calm", "--link-out", str(link),
-         "--run-dir", str(tmp_path / "dev"), "--truth-out", str(truth), "--keller-echo"],
+         "--run-dir", str(tmp_path / "dev"), "--truth-out", str(truth), "--keller-echo",
+         "--signing-key", str(key)],
         stdout=log, stderr=subprocess.STDOUT, env={**os.environ, "PYTHONUNBUFFERED": "1"})
     try:
         if not wait_for(lambda: link.exists() or proc.poll() is not None, 120.0):  # numba may compile first
@@ -109,7 +112,7 @@ def test_core_converges_on_virtual_vehicle_through_link_file_60s(vehicle):
     hw = HardwareLink(linkfile)
     link = CountingLink(hw)
     try:
-        assert hw.linkfile.depth.echo is True
+        assert hw.linkfile.depth.echo is True and hw.linkfile.autopilot.signing_key_file
         # navigation fresh and the autopilot heard before arming
         assert wait_for(lambda: all(not h.stale and h.connected for h in hw.health().values()), 15.0), \
             {k: (h.stale, h.connected, h.detail) for k, h in hw.health().items()}
