@@ -796,7 +796,7 @@ def _hits_nb(p, d, dd, walls, posts, floor, floor_refl, surf_refl, cos_n, de,
     Outputs (n_rays,): range of the nearest hit (inf for none), strength, span.
     """
     n = d.shape[1]
-    px, py, pz = p[0], p[1], p[2]
+    pz = p[2]
     for i in range(n):
         dx, dy, dz = d[0, i], d[1, i], d[2, i]
         ex, ey, ez = dd[0, i], dd[1, i], dd[2, i]
