@@ -65,7 +65,8 @@ def clutter(frame: SonarFrame, pts: np.ndarray, fraction: float, seed: int) -> S
 def interleaved(fns: list, repeats: int, cpu: bool = False) -> list[float]:
     """Median wall-clock time (ms) of each function, run interleaved ``repeats`` times; with
     ``cpu`` also the median CPU time of the process (ms), which other jobs on a shared
-    machine disturb less (with one cv2 thread it is the work done)."""
+    machine disturb less (with one cv2 thread it is the work done), then the minimum wall
+    clock time of each (the least disturbed run)."""
     times = [[] for _ in fns]
     cpus = [[] for _ in fns]
     for _ in range(repeats):
@@ -78,6 +79,7 @@ def interleaved(fns: list, repeats: int, cpu: bool = False) -> list[float]:
     out = [statistics.median(t) * 1e3 for t in times]
     if cpu:
         out += [statistics.median(c) * 1e3 for c in cpus]
+        out += [min(t) * 1e3 for t in times]
     return out
 
 
@@ -85,7 +87,8 @@ def end_to_end(repeats: int) -> None:
     print(f"\n1. end to end, {FULL.n_bins} bins x {FULL.n_beams} beams, median of {repeats} "
           "interleaved runs (ms)")
     print(f"{'pose':>14} {'config':>16} {'detect':>8} {'blur7x7':>8} {'ratio':>6} "
-          f"{'cpu':>7} {'cpu blur':>8} {'ratio':>6} {'pts':>4} {'dx cm':>6} {'dpsi deg':>8}")
+          f"{'cpu':>7} {'cpu blur':>8} {'ratio':>6} {'min':>7} {'min blur':>8} "
+          f"{'pts':>4} {'dx cm':>6} {'dpsi deg':>8}")
     variants = {"default (2d)": {}, "smooth range": {"smooth_mode": "range"},
                 "no smoothing": {"smooth_px": 0, "threshold": 130}}
     for i, (x, p) in enumerate(POSES):
@@ -93,11 +96,12 @@ def end_to_end(repeats: int) -> None:
         for name, kw in variants.items():
             det = WallDetector(DetectorConfig(**kw))
             fix = det.detect(f)
-            t_det, t_blur, c_det, c_blur = interleaved(
+            t_det, t_blur, c_det, c_blur, m_det, m_blur = interleaved(
                 [lambda: det.detect(f), lambda: cv2.GaussianBlur(f.image, (7, 7), 0)], repeats,
                 cpu=True)
             print(f"{f'{x:g} m {p:+g} deg':>14} {name:>16} {t_det:8.3f} {t_blur:8.3f} "
                   f"{t_det / t_blur:6.2f} {c_det:7.3f} {c_blur:8.3f} {c_det / c_blur:6.2f} "
+                  f"{m_det:7.3f} {m_blur:8.3f} "
                   f"{len(fix.points):4d} {(fix.x - f.truth.x) * 100:6.2f} "
                   f"{math.degrees(fix.psi - f.truth.psi):8.3f}")
 
@@ -132,7 +136,7 @@ def ransac_vs_skimage(repeats: int) -> None:
                           max_trials=iters, is_data_valid=valid, rng=rng_sk)
 
     rng_ours, rng_sk = np.random.default_rng(1), np.random.default_rng(1)
-    t_ours, t_sk, c_ours, c_sk = interleaved([ours, theirs], repeats, cpu=True)
+    t_ours, t_sk, c_ours, c_sk, m_ours, m_sk = interleaved([ours, theirs], repeats, cpu=True)
     assert trials[0] == repeats * iters, (trials[0], repeats * iters)
 
     # accuracy over several seeds on the same points
@@ -159,7 +163,8 @@ def ransac_vs_skimage(repeats: int) -> None:
           f"RMS error over 20 seeds: x {rms(e_sk[:, 0]) * 100:.2f} cm, "
           f"psi {rms(e_sk[:, 1]):.3f} deg")
     print(f"   speed-up {t_sk / t_ours:.1f}x wall clock, {c_sk / c_ours:.1f}x CPU time "
-          f"({c_ours:.3f} vs {c_sk:.3f} ms)  (trials run by skimage: {trials[0]} = "
+          f"({c_ours:.3f} vs {c_sk:.3f} ms), {m_sk / m_ours:.1f}x best run "
+          f"({m_ours:.3f} vs {m_sk:.3f} ms)  (trials run by skimage: {trials[0]} = "
           f"{repeats} x {iters})")
 
 

@@ -34,9 +34,9 @@ SMOOTH_MODES = ("2d", "range")
 # Hough accumulator resolution (documented in the README): a coarse pass over psi in
 # [-HOUGH_PSI_MAX, +HOUGH_PSI_MAX] then a fine pass around the coarse peak.
 HOUGH_PSI_MAX_DEG = 85.0
-HOUGH_COARSE_DEG, HOUGH_COARSE_M = 2.0, 0.05
+HOUGH_COARSE_DEG, HOUGH_COARSE_M = 2.0, 0.10
 HOUGH_FINE_DEG, HOUGH_FINE_M = 0.1, 0.005
-HOUGH_FINE_SPAN_DEG, HOUGH_FINE_SPAN_M = 2.0, 0.10
+HOUGH_FINE_SPAN_DEG, HOUGH_FINE_SPAN_M = 2.0, 0.15
 _HOUGH_COARSE_PSIS = np.radians(np.arange(-HOUGH_PSI_MAX_DEG, HOUGH_PSI_MAX_DEG + 1e-9,
                                           HOUGH_COARSE_DEG))
 _HOUGH_FINE_OFFSETS = np.radians(np.arange(-HOUGH_FINE_SPAN_DEG, HOUGH_FINE_SPAN_DEG + 1e-9,
@@ -571,8 +571,8 @@ def _hough_pass(p: np.ndarray, psis: np.ndarray, rho_lo: float, rho_hi: float, d
 def fit_hough(pts: np.ndarray) -> tuple[np.ndarray, float] | None:
     """Standard (unweighted) Hough transform in (psi, rho), rho = X cos psi - Y sin psi.
 
-    Two passes over the same points: coarse 2 deg x 5 cm over psi in [-85, 85] deg, then
-    fine 0.1 deg x 5 mm over +-2 deg, +-10 cm around the coarse peak. The answer is the
+    Two passes over the same points: coarse 2 deg x 10 cm over psi in [-85, 85] deg, then
+    fine 0.1 deg x 5 mm over +-2 deg, +-15 cm around the coarse peak. The answer is the
     centre of the fine peak cell (no refit: a plain Hough line does not weigh the noise).
     """
     p = np.asarray(pts, dtype=np.float32)

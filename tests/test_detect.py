@@ -118,9 +118,9 @@ def test_ransac_beats_lsq_and_hough_when_a_fifth_of_returns_are_clutter(frames):
     assert 0.12 < float(np.mean(injected)) < 0.35, f"clutter fraction {np.mean(injected):.2f}"
     rms = {m: float(np.sqrt(np.mean(np.square(v)))) for m, v in err.items()}
     # measured: RMS distance from the true wall (where the fan sees it) to the fitted line:
-    # ransac 1.6 cm, hough 2.4 cm, lsq 93 cm. Hough's distance alone is better (1.1 cm vs
+    # ransac 1.6 cm, hough 2.3 cm, lsq 93 cm. Hough's distance alone is better (1.2 cm vs
     # 1.7 cm: its 5 mm peak cell picks the mode of the early-biased edge points) but its angle
-    # is worse (0.22 vs 0.05 deg RMS), which over a wall seen 10-20 m wide dominates.
+    # is worse (0.20 vs 0.05 deg RMS), which over a wall seen 10-20 m wide dominates.
     assert rms["ransac"] < rms["hough"], rms
     assert rms["ransac"] < 0.1 * rms["lsq"], rms
     psi_rms = {m: float(np.sqrt(np.mean(np.square(v)))) for m, v in
