@@ -303,3 +303,38 @@ def test_hardware_link_sets_manual_mode_before_arming(tmp_path):
     finally:
         hw.close()
         veh.close()
+
+
+def test_attitude_and_scaled_pressure2_become_samples(pair):
+    from core.messages import AttitudeSample, DepthSample
+    ap, veh = pair
+    ap.drain()
+    t0 = time.monotonic()
+    veh.publish(0.05, -0.1, 1.2, 0.0, 0.0, 0.3, depth_m=0.75)
+    got = []
+    assert wait_for(lambda: got.extend(ap.drain()) or any(isinstance(s, DepthSample) for s in got), 1.0)
+    att = next(s for s in got if isinstance(s, AttitudeSample))
+    dep = next(s for s in got if isinstance(s, DepthSample))
+    assert (att.phi, att.theta, att.psi) == pytest.approx((0.05, -0.1, 1.2), abs=1e-6)  # f32 on the wire
+    # press_abs hPa (f32) -> depth with the same rho and p_atm: ~1 mm
+    assert dep.z == pytest.approx(0.75, abs=2e-3)
+    assert t0 <= att.t <= time.monotonic() and t0 <= dep.t  # stamped on arrival
+
+
+def test_heartbeat_from_another_component_or_system_does_not_set_armed():
+    port = free_udp_port()
+    ap = MavlinkAutopilot(f"udpin:127.0.0.1:{port}")
+    cams = [mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=1, source_component=100),
+            mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=2, source_component=1)]
+    try:
+        for _ in range(5):
+            for c in cams:  # armed submarines, but not sysid 1 / compid 1
+                c.mav.heartbeat_send(12, 3, 0x80 | 1, 19, 4)
+            time.sleep(0.05)
+        time.sleep(0.1)
+        assert not ap.vehicle_seen and not ap.armed
+        assert not any(getattr(s, "armed", False) for s in ap.drain())
+    finally:
+        ap.close()
+        for c in cams:
+            c.close()

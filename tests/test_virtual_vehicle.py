@@ -69,6 +69,8 @@ def test_every_device_delivers_through_hardware_link_at_its_rate(veh):
             assert h[name].rate_hz == pytest.approx(hz, rel=0.15), (name, h[name])
             assert h[name].connected and h[name].decode_errors == 0, (name, h[name])
         s = hw.poll()
+        assert len({type(x).__name__ for x in s}) == 6  # DVL, gyro, depth, sonar, attitude, heartbeat
+        assert all(a.t <= b.t for a, b in zip(s, s[1:]))  # merged in time order
         depth = [x for x in s if type(x).__name__ == "DepthSample"]
         # Keller F73 P1 -> depth: the scenario starts at 0.2 m
         assert depth[-1].z == pytest.approx(veh.simulator.eta[2], abs=0.01)
