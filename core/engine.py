@@ -269,6 +269,9 @@ class Engine:
         tau = self._control(est)
         if not self.link.armed or self.mode in (DISARMED, FAILSAFE):
             tau = np.zeros(4)  # disarmed (or failsafe) always means zero thrust
+        elif not np.isfinite(tau).all():
+            self._alert("alarm", f"non-finite thrust {tau.tolist()} replaced by zero")
+            tau = np.zeros(4)
         self.tau = tau
         try:
             self.link.send_tau(tau)
@@ -379,7 +382,9 @@ class Engine:
                 self._set_mode(SEARCHING, "armed, no wall fix yet")
         elif self.mode == SERVOING:
             if not credible:
-                self._set_mode(LOST_WALL, f"no accepted fix for {age:.1f} s")
+                why = (f"no accepted fix for {age:.1f} s" if age > self.config.lost_wall_timeout_s
+                       else f"estimate invalid: {getattr(est, 'status', 'invalid')}")
+                self._set_mode(LOST_WALL, why)
         elif self.mode == LOST_WALL:
             if credible and age < self.config.lost_wall_timeout_s:
                 self._set_mode(SERVOING, "wall reacquired")
