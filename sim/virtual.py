@@ -605,7 +605,10 @@ class VirtualVehicle:
     signing_key : bytes or None
         MAVLink 2 signing on the autopilot link.
     dvl_hz, gyro_hz : float
-        Output rates of the DVL (PD0 ensembles) and the DSP-3000.
+        DSP-3000 output rate; DVL rate when the simulator has no sensor suite (else the
+        suite's DVL rate).
+    dvl_format : {"pd0", "pd6"}
+        What the DVL streams.
     step_s : float
         Simulation step per pacing tick, s (the simulator's own physics dt must divide it).
     truth_out : path or None
@@ -618,7 +621,7 @@ class VirtualVehicle:
                  signing_key: bytes | None = None, signing_key_file: str = "",
                  dvl_hz: float = 5.0, gyro_hz: float = 100.0, step_s: float = 0.01,
                  rho: float = 1000.0, p_atm_bar: float = 1.01325,
-                 truth_out: str | os.PathLike | None = None) -> None:
+                 truth_out: str | os.PathLike | None = None, dvl_format: str = "pd0") -> None:
         import tempfile
 
         from core.drivers.mavlink import ManualScaling
@@ -626,6 +629,9 @@ class VirtualVehicle:
 
         if not 0 < speed <= 20:
             raise ValueError(f"vehicle: speed must be in (0, 20], got {speed!r}")
+        if dvl_format not in ("pd0", "pd6"):
+            raise ValueError(f"vehicle: dvl_format must be pd0 or pd6, got {dvl_format!r}")
+        self.dvl_format = dvl_format
         self.scenario = load_scenario(scenario)
         self.simulator, self.simlink, self.engine_config = build(self.scenario, seed)
         self.params = getattr(self.simulator, "params", None)
@@ -682,17 +688,21 @@ class VirtualVehicle:
     def _emit_dvl(self, sample) -> None:
         from datetime import datetime, timezone
 
-        from core.protocols.pd0 import build_ensemble, encode_pd0
         self._ens += 1
         alt = sample.altitude
         if not math.isfinite(alt):  # the sensor model gave none: the true height over the floor
             alt = float(self.simulator.world.floor_depth - self.simulator.eta[2])
-        ens = build_ensemble(ensemble_number=self._ens, time=datetime.now(timezone.utc),
-                             u=sample.u if sample.valid else 0.0, v=sample.v if sample.valid else 0.0,
-                             w=sample.w if sample.valid else 0.0, ranges_m=alt, valid=sample.valid,
-                             heading=self.attitude[2], pitch=self.attitude[1], roll=self.attitude[0],
-                             depth=self.depth)
-        self.dvl_dev.write(encode_pd0(ens))
+        kw = dict(time=datetime.now(timezone.utc), u=sample.u if sample.valid else 0.0,
+                  v=sample.v if sample.valid else 0.0, w=sample.w if sample.valid else 0.0,
+                  valid=sample.valid, heading=self.attitude[2], pitch=self.attitude[1],
+                  roll=self.attitude[0], depth=self.depth)
+        if self.dvl_format == "pd0":
+            from core.protocols.pd0 import build_ensemble, encode_pd0
+            data = encode_pd0(build_ensemble(ensemble_number=self._ens, ranges_m=alt, **kw))
+        else:
+            from core.protocols.pd6 import build_ensemble, encode_pd6
+            data = encode_pd6(build_ensemble(altitude=alt, **kw))
+        self.dvl_dev.write(data)
         self.dvl_ensembles += 1
 
     def _handle_samples(self, samples, dt: float) -> None:
@@ -799,7 +809,7 @@ class VirtualVehicle:
         sc = self.scenario.sonar
         rate = float(sc.get("rate_hz", 2.0))
         return LinkFile(
-            dvl=DvlConfig(port=str(self.run_dir / "dvl"), format="pd0", baud=115200, stale_s=1.0),
+            dvl=DvlConfig(port=str(self.run_dir / "dvl"), format=self.dvl_format, baud=115200, stale_s=1.0),
             gyro=GyroConfig(port=str(self.run_dir / "gyro"), baud=38400, sign=1.0, stale_s=0.1),
             depth=DepthConfig(port=str(self.run_dir / "depth"), baud=9600, address=1,
                               echo=self.keller_echo, rho=self.rho, p_atm_bar=self.p_atm_bar,
@@ -835,6 +845,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=None, help="override the scenario's seed")
     ap.add_argument("--run-dir", default=None, help="folder for the pty links (default: a temp folder)")
     ap.add_argument("--keller-echo", action="store_true", help="echo Keller requests like a K-114 converter")
+    ap.add_argument("--dvl-format", choices=("pd0", "pd6"), default="pd0", help="DVL output format (default pd0)")
     ap.add_argument("--signing-key", default=None, help="32-byte MAVLink 2 signing key file (both ends)")
     ap.add_argument("--duration", type=float, default=None, help="stop after this many wall seconds")
     ap.add_argument("--truth-out", default=None, help="CSV of the true wall distance, yaw, depth at 10 Hz (scoring)")
@@ -851,7 +862,8 @@ def main(argv: list[str] | None = None) -> int:
         key_file = str(Path(a.signing_key).resolve())
     try:
         veh = VirtualVehicle(a.scenario, a.run_dir, speed=a.speed, seed=a.seed, keller_echo=a.keller_echo,
-                             signing_key=key, signing_key_file=key_file, truth_out=a.truth_out)
+                             signing_key=key, signing_key_file=key_file, truth_out=a.truth_out,
+                             dvl_format=a.dvl_format)
     except (ValueError, OSError) as e:
         print(f"sonarservo vehicle: {e}", file=sys.stderr)
         return 2

@@ -151,3 +151,20 @@ def test_dsp3000_device_honours_rate_angle_and_zero_commands(tmp_path):
     finally:
         host.close()
         dev.close()
+
+
+def test_pd6_dvl_served_and_decoded_through_the_link_file(tmp_path):
+    v = VirtualVehicle("paper-calm", tmp_path / "dev", dvl_format="pd6")
+    v.start()
+    hw = HardwareLink(v.write_linkfile(tmp_path / "link.toml"))
+    try:
+        assert hw.linkfile.dvl.format == "pd6"
+        got = []
+        assert wait_for(lambda: got.extend(x for x in hw.poll() if type(x).__name__ == "DvlSample")
+                        or len(got) >= 5, 6.0)
+        assert all(s.valid for s in got) and hw.health()["dvl"].decode_errors == 0
+        # at rest at the start, altitude = floor 4 m - depth 0.2 m (PD6 :BD range, 0.01 m)
+        assert got[-1].altitude == pytest.approx(3.8, abs=0.05)
+    finally:
+        hw.close()
+        v.close()
