@@ -195,7 +195,7 @@ def test_keller_init_then_polls_at_rate_and_converts_depth(tmp_path, echo):
         n0, t0 = drv.health.count, time.monotonic()
         time.sleep(1.0)
         rate = (drv.health.count - n0) / (time.monotonic() - t0)
-        assert 18.0 <= rate <= 21.0, rate
+        assert 17.0 <= rate <= 21.0, rate  # 20 Hz polls, each waiting for its reply
         s = drv.drain()
         # f32 on the wire: 1.08675 bar to ~1e-7 bar, i.e. ~1 micrometre of depth
         assert s[-1].z == pytest.approx(depth_from_pressure(1.08675, 1.01325, 1000.0), abs=2e-6)
