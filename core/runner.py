@@ -86,7 +86,8 @@ def run_scenario(scenario: Any, seed: int | None = None, duration: float | None 
     dur = sc.duration_s if duration is None else float(duration)
     if not (math.isfinite(dur) and dur > 0):
         raise ValueError(f"--duration: {duration!r} must be a positive number of seconds")
-    settle = min(sc.settle_s, dur)
+    # a --duration shorter than the scenario's settle time scores the second half of the run
+    settle = sc.settle_s if sc.settle_s < dur else 0.5 * dur
     simulator, link, cfg = build(sc, seed)
     wall = scenario_wall()
 
@@ -219,7 +220,10 @@ def _json_safe(d: dict) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="sonarservo run", description=__doc__.split("\n\n")[0])
+    ap = argparse.ArgumentParser(
+        prog="sonarservo run",
+        description="Run a scenario headless in lockstep simulation and score it on the true state "
+                    "(metrics from the scenario's settle_s on).")
     ap.add_argument("scenario", help="built-in name (paper-calm, paper-waves) or a TOML file")
     ap.add_argument("--seed", type=int, default=None, help="seed (default: the scenario's [run] seed)")
     ap.add_argument("--duration", type=float, default=None, help="simulated seconds (default: the scenario's)")
