@@ -14,7 +14,7 @@ The model follows VEHICLE.md §6. Per frame:
    of a hit at range ``r`` fills ``[r, r + bin_m]`` and is shared between the two bins it
    overlaps. A ray stands for its slice of the aperture: when that slice spans more than a
    bin in range (floor, surface at grazing incidence) its echo is spread evenly over the
-   span. Hits are accumulated per (bin, beam) with ``np.add.at`` (the scatter-add that
+   span. Hits are accumulated per (bin, beam) by a compiled scatter-add (what
    ``np.bincount`` does, without filling a dense float64 image every frame), divided by
    the number of elevation rays. There is no spreading loss (the sonar's TVG keeps the
    image about flat in range).
@@ -667,7 +667,7 @@ class SonarRenderer:
         R = sonar_rotation(eta[3], eta[4], eta[5])
         idx, val = self._deposits(*self._hits(eta[:3], R @ self._dirs, R @ self._ddirs, world))
         mean = self._static.copy()
-        np.add.at(mean.reshape(-1), idx, val)
+        _scatter_add_nb(mean.reshape(-1), idx, val)
         leak = self._sidelobes(idx, val)
         if leak is not None:
             mean[leak[0]] += leak[1][:, None]
@@ -729,7 +729,7 @@ class SonarRenderer:
             ex[b_idx] = self._body_val * speck[b_idx]
             flag[b_idx // nb] = True
             sig = self._sig
-            np.add.at(sig, idx, val)
+            _scatter_add_nb(sig, idx, val)
             sel, rest = idx[: fresh.size], idx[fresh.size:]
             col_sel = self._col[sel // nb]
             ex[sel] = (self._static_flat[sel] + sig[sel]) * fresh[: sel.size] - col_sel * speck[sel]
@@ -757,7 +757,7 @@ class SonarRenderer:
         else:
             mean = self._mean
             np.copyto(mean, self._static)
-            np.add.at(mean.reshape(-1), idx, val)
+            _scatter_add_nb(mean.reshape(-1), idx, val)
             for rows, cols, patch in fish:
                 mean[rows, cols] += patch
             if leak is not None:
@@ -894,6 +894,13 @@ def _deposits_nb(t_hit, strength, span, ray_weight, ray_beam, range_start, bin_m
                 val[c] = amp * frac
                 c += 1
     return idx[:c], val[:c]
+
+
+@njit(cache=True, nogil=True)
+def _scatter_add_nb(target, idx, val):  # pragma: no cover - compiled
+    """``np.add.at(target, idx, val)`` for a flat float32 target, compiled."""
+    for i in range(idx.shape[0]):
+        target[idx[i]] += val[i]
 
 
 @functools.lru_cache(maxsize=8)
