@@ -90,3 +90,16 @@ def test_sonarservo_run_json_to_stdout_and_bad_input(tmp_path, capsys):
     assert f"{bad}: [gains] kx: 'fast' is not a number" in err
     assert main(["paper-calm", "--duration", "-1"]) == 2
     assert "--duration" in capsys.readouterr().err
+
+
+def test_schedule_changes_the_setpoint_through_the_engine_at_its_time(tmp_path):
+    p = tmp_path / "step.toml"
+    p.write_text("[run]\nduration_s = 4.0\nsettle_s = 1.0\n[[schedule]]\nt_s = 2.0\nx_d = 3.0\nkx = 0.9\n")
+    rec = tmp_path / "r.jsonl"
+    res = run_scenario(load_scenario(p), 1, record=str(rec))
+    s = res["series"]
+    t, x_d = s[:, 0], s[:, 3]
+    assert (x_d[t < 2.0 - 1e-9] == 2.5).all() and (x_d[t >= 2.0 - 1e-9] == 3.0).all()
+    cmds = [r for r in read_log(rec) if r["kind"] == "command"]
+    assert cmds[1]["t"] == pytest.approx(2.0)
+    assert cmds[1]["ack"] == {"ok": True, "op": "set", "applied": {"x_d": 3.0, "kx": 0.9}}

@@ -81,3 +81,28 @@ def test_initial_pose_puts_the_sonar_at_the_requested_distance_and_yaw():
     assert wall.distance(sonar) == pytest.approx(4.0, abs=1e-12)
     assert math.degrees(wall.relative_yaw(psi)) == pytest.approx(25.0, abs=1e-12)
     assert eta[2] == 0.2
+
+
+def test_build_applies_vehicle_current_waves_and_keeps_the_nominal_model_on_the_reference(tmp_path):
+    p = tmp_path / "s.toml"
+    p.write_text("[vehicle]\nm = 45.0\nYv = 30.0\n[current]\nspeed_mps = 0.1\ndirection_deg = 90\n"
+                 "[waves]\nheight_m = 0.1\nperiod_s = 2.0\n[model]\nerror = 0.0\n[setpoint]\nx_d = 3.0\n")
+    from sim.scenario import build
+    sim, link, cfg = build(load_scenario(p), seed=4)
+    assert sim.params["m"] == 45.0 and sim.params["Yv"] == 30.0      # the true vehicle
+    assert cfg.model.params["m"] == 40.0 and cfg.model.Dl[1] == 15.0  # the controller's belief
+    np.testing.assert_allclose(sim.world.current.velocity_ned(), [0.0, 0.1, 0.0], atol=1e-12)
+    assert sim.world.waves.height_m == 0.1 and sim.world.waves.period_s == 2.0
+    assert cfg.setpoint.x_d == 3.0
+    assert sim.wall_truth().x == pytest.approx(4.0, abs=1e-9)
+
+
+def test_build_seed_decides_the_model_error_signs():
+    from sim.scenario import build
+    sc = load_scenario("paper-calm")
+    a = build(sc, 1)[2].model
+    b = build(sc, 1)[2].model
+    c = build(sc, 2)[2].model
+    np.testing.assert_array_equal(a.Dl, b.Dl)
+    assert not np.array_equal(a.Dl, c.Dl) or not np.array_equal(a.Dq, c.Dq)
+    np.testing.assert_allclose(np.abs(a.Dl / np.array([12, 15, 25, 2, 2, 2]) - 1.0), 0.2, atol=1e-12)
