@@ -7,21 +7,24 @@ Usage::
 For each resolution it times, interleaved round-robin so that load from other processes
 hits every variant alike, the median wall time per frame of:
 
-* ``render``         the default renderer (speckle pool + fresh speckle on hit bins)
+* ``render``         the default renderer (speckle pool + fresh speckle on hit bins, one
+                     compiled pass for speckle, beam overlap and quantisation)
 * ``fresh-speckle``  ``speckle_pool=False``: a fresh Exp(1) draw for every pixel
-* ``no-speckle``     ``speckle_looks=0``: geometry, accumulation, beam overlap, quantisation
+* ``no-speckle``     ``speckle_looks=0``: geometry and the dense mean-image path (a full
+                     copy of the static image, then overlap and quantisation)
 * ``geometry``       :meth:`SonarRenderer.mean_image` (ray hits + accumulation only)
 * ``naive``          a straightforward reference in this file: float64 Exp(1) per pixel,
                      ``np.log10`` and ``np.clip`` on the mean image (what one writes first)
 
 and reports the ratios of the baselines to ``render`` measured in the same process. The
-figures are medians on a shared machine: expect +-30 % between runs.
+figures are medians on a shared machine: expect them to move with its load (print it).
 """
 from __future__ import annotations
 
 import argparse
 import json
 import math
+import os
 import platform
 import statistics
 import time
@@ -83,9 +86,11 @@ def main() -> None:
     args = ap.parse_args()
     if args.repeats < 3:
         ap.error("--repeats must be >= 3")
-    results = {}
+    results: dict = {}
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     print(f"sonar render benchmark, {args.repeats} interleaved runs, median ms per frame "
-          f"({platform.processor() or platform.machine()}, numpy {np.__version__})")
+          f"({platform.processor() or platform.machine()}, {os.cpu_count()} cores, load {load:.1f}, "
+          f"numpy {np.__version__})")
     for label, overrides in RESOLUTIONS.items():
         res = bench_resolution(overrides, args.repeats)
         results[label] = res
