@@ -168,3 +168,30 @@ def test_pd6_dvl_served_and_decoded_through_the_link_file(tmp_path):
     finally:
         hw.close()
         v.close()
+
+
+def test_gyro_unplugged_while_servoing_engine_failsafes_and_thrust_goes_to_zero(veh):
+    import threading
+
+    from core.clock import run_realtime
+    from core.engine import FAILSAFE, Engine
+    hw = HardwareLink(veh.write_linkfile(veh.run_dir / "link.toml"))
+    stop = threading.Event()
+    try:
+        assert wait_for(lambda: all(not h.stale for h in hw.health().values()), 10.0)
+        eng = Engine(hw, veh.engine_config)
+        eng.tick()
+        assert eng.command({"op": "arm"})["ok"]
+        th = threading.Thread(target=run_realtime, args=(eng, hw), kwargs={"stop": stop}, daemon=True)
+        th.start()
+        assert wait_for(lambda: np.any(np.abs(veh.simulator.tau_command) > 0.5), 5.0)  # thrusting
+        veh.gyro_dev.unplug()
+        t0 = time.monotonic()
+        assert wait_for(lambda: eng.mode == FAILSAFE, 3.0), eng.mode_reason
+        assert "gyro" in eng.mode_reason
+        assert time.monotonic() - t0 < 1.6  # nav_stale_timeout_s 1 s + a tick
+        assert wait_for(lambda: veh.mav.manual == (0, 0, 500, 0), 1.0)  # neutral on the wire
+        assert wait_for(lambda: not np.any(veh.simulator.tau_command), 1.0)
+    finally:
+        stop.set()
+        hw.close()
