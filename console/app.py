@@ -115,6 +115,7 @@ class ConsoleApp(App):
 
     CSS_PATH = "console.tcss"
     TITLE = "sonarservo"
+    AUTO_FOCUS = None  # keys go to the app's bindings until the operator opens the entry box
     BINDINGS = [
         Binding("ctrl+x", "stop", "STOP", priority=True, id="stop"),
         Binding("a", "arm", "Arm", id="arm"),
@@ -135,9 +136,10 @@ class ConsoleApp(App):
     ]
 
     def __init__(self, client: Any, address: str = "", core_proc: Any = None,
-                 core_log: str | None = None, poll: bool = True):
+                 core_log: str | None = None, poll: bool = True, owns_client: bool = False):
         super().__init__()
         self.client = client
+        self.owns_client = owns_client
         self.address = address
         self.core_proc = core_proc
         self.core_log = core_log
@@ -175,6 +177,8 @@ class ConsoleApp(App):
         yield Footer()
 
     def on_mount(self) -> None:
+        for w in (self.query_one("#right"), self.query_one("#alerts")):
+            w.can_focus = False  # they would swallow up/down (the parameter selection)
         self.query_one("#alerts", RichLog).border_title = "alerts"
         self.query_one("#plots").border_title = "errors (60 s)"
         self.query_one("#tuning").border_title = "setpoints & gains"
@@ -359,8 +363,10 @@ class ConsoleApp(App):
             self.push_screen(HelpScreen(list(self.BINDINGS)))
 
     def on_input_submitted(self, event: Input.Submitted) -> None:
-        if event.input.id == "entry" and self.apply_value(self._param().key, event.value):
-            event.input.value = ""
+        if event.input.id == "entry":
+            self.apply_value(self._param().key, event.value)
+            event.input.value = ""  # refused or sent, the message line says which
+            self.set_focus(None)  # keys go back to the app's bindings (+/-, stop, ...)
 
     def get_system_commands(self, screen):
         yield from super().get_system_commands(screen)
@@ -376,8 +382,14 @@ class ConsoleApp(App):
             yield SystemCommand(f"set {p.key}", f"type a new {p.key} ({p.unit})", choose)
 
     async def action_quit(self) -> None:
-        self._cmd.close()
         self.exit()
+
+    def on_unmount(self) -> None:
+        if self._cmd.is_alive():
+            self._cmd.close()
+            self._cmd.join(timeout=2.0)
+        if self.owns_client:
+            self.client.close()
 
 
 # ---------------------------------------------------------------------- entry point

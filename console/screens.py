@@ -50,14 +50,14 @@ class HelpScreen(ModalScreen[None]):
 
     def __init__(self, bindings: list[Binding]):
         super().__init__()
-        self._bindings = bindings
+        self.key_list = bindings
 
     def compose(self) -> ComposeResult:
-        table = Table(title="sonarservo console keys", expand=True, show_edge=False)
+        self.table = table = Table(title="sonarservo console keys", expand=True, show_edge=False)
         table.add_column("key", style="bold cyan", no_wrap=True)
         table.add_column("action")
         table.add_column("id", style="grey50")
-        for b in self._bindings:
+        for b in self.key_list:
             table.add_row(key_label(b.key), b.description or b.action, b.id or "")
         table.add_row(key_label("escape,q,question_mark,f1"), "close this help", "help_close")
         with VerticalScroll():

@@ -422,7 +422,7 @@ class CoreServer:
         if self._auth is not None:
             self._auth.stop()
             self._auth = None
-        self._ctx.term()
+        self._ctx.destroy(linger=0)
 
 
 # --------------------------------------------------------------------------- client
@@ -560,7 +560,6 @@ class CoreClient:
             self._dealer = None
 
     def close(self) -> None:
+        """Close every socket and the context (idempotent; never waits on the network)."""
         self._drop_dealer()
-        self._sub_t.close(0)
-        self._sub_f.close(0)
-        self._ctx.term()
+        self._ctx.destroy(linger=0)

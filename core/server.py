@@ -188,7 +188,8 @@ class CoreService:
         self.server = server
         self.defaults_file = defaults_file
         self.publisher = _Publisher(server)
-        self._last_pub = -math.inf
+        self._last_pub = -math.inf  # hold mode
+        self._next_pub = -math.inf  # loop mode: next 10 Hz slot, time.monotonic()
         self._last_frame_id = 0
         self._last_wall: float | None = None
         self.wall_period_ms: deque[float] = deque(maxlen=500)
@@ -207,8 +208,8 @@ class CoreService:
             self.wall_period_ms.append((now - self._last_wall) * 1e3)
         self._last_wall = now
         self.server.serve_commands(self.handle)
-        if now - self._last_pub >= 1.0 / TELEMETRY_HZ:
-            self._last_pub = now
+        if now >= self._next_pub:  # on a fixed 10 Hz grid (re-based if the loop stalled)
+            self._next_pub = max(self._next_pub + 1.0 / TELEMETRY_HZ, now - 0.5 / TELEMETRY_HZ)
             self.publisher.put("T", self.snapshot())
         lf = engine.latest_frame()
         if lf is not None and lf[0] != self._last_frame_id:

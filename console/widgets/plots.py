@@ -87,50 +87,55 @@ class ErrorPlots(Widget):
             if tm >= t0:
                 mark_cols[int((tm - t0) / self.window_s * (pw - 1))] = lab
         strips: list[Strip] = []
+        mark_mask = np.zeros(pw, dtype=bool)
+        for c in mark_cols:
+            if 0 <= c < pw:
+                mark_mask[c] = True
+        R = band * 4
+        bits = np.array(_DOT, dtype=np.int32)  # (4, 2)
         for k, (key, label, unit, min_half) in enumerate(TRACES):
             vals = np.asarray(self.v[k])[sel]
             fin = np.isfinite(vals)
-            half = max(min_half, float(np.nanmax(np.abs(vals[fin]))) * 1.1 if fin.any() else min_half)
-            dots = np.zeros((band * 4, 2 * pw), dtype=bool)
+            half = max(min_half, float(np.abs(vals[fin]).max()) * 1.1) if fin.any() else min_half
+            dots = np.zeros((R, 2 * pw), dtype=bool)
             if fin.any():
-                ys = np.clip(((half - vals) / (2 * half) * (band * 4 - 1)).round().astype(int), 0, band * 4 - 1)
-                prev = None
-                for x, y, ok in zip(xs.tolist(), ys.tolist(), fin.tolist()):
-                    if not ok:
-                        prev = None
-                        continue
-                    if prev is not None and prev[0] <= x:
-                        lo, hi = sorted((prev[1], y))
-                        dots[lo:hi + 1, x] = True
-                    dots[y, x] = True
-                    prev = (x, y)
-            zero_row = (band * 4 - 1) // 2
-            cur = vals[fin][-1] if fin.any() else None
+                ys = np.full(len(vals), -1)
+                ys[fin] = np.clip(np.rint((half - vals[fin]) / (2 * half) * (R - 1)), 0, R - 1).astype(int)
+                # join each sample to the previous finite one: a vertical span in its column
+                prev = np.concatenate(([-1], ys[:-1]))
+                lo = np.where(prev >= 0, np.minimum(prev, ys), ys)[fin]
+                hi = np.where(prev >= 0, np.maximum(prev, ys), ys)[fin]
+                col_lo = np.full(2 * pw, R)
+                col_hi = np.full(2 * pw, -1)
+                np.minimum.at(col_lo, xs[fin], lo)
+                np.maximum.at(col_hi, xs[fin], hi)
+                rows = np.arange(R)[:, None]
+                dots = (rows >= col_lo[None, :]) & (rows <= col_hi[None, :])
+            code = (dots.reshape(band, 4, pw, 2) * bits[None, :, None, :]).sum(axis=(1, 3))
+            zero_cell = ((R - 1) // 2) // 4
+            cur = float(vals[fin][-1]) if fin.any() else None
             for row in range(band):
-                segs: list[Segment] = []
                 if row == 0:
                     txt = f"{label:<6} {'--' if cur is None else f'{cur:+.3f}'} {unit}"
-                    segs.append(Segment(txt[:LABEL_W].ljust(LABEL_W), TRACE_STYLES[k]))
-                elif row == band - 1 or row == 1:
-                    s = f"\u00b1{half:.3g} {unit}" if row == 1 else ""
-                    segs.append(Segment(s.rjust(LABEL_W - 1)[:LABEL_W - 1] + " ", DIM))
+                    segs = [Segment(txt[:LABEL_W].ljust(LABEL_W), TRACE_STYLES[k])]
+                elif row == 1:
+                    segs = [Segment(f"\u00b1{half:.3g} {unit}".rjust(LABEL_W - 1)[:LABEL_W - 1] + " ", DIM)]
                 else:
-                    segs.append(Segment(" " * LABEL_W))
-                cells = dots[row * 4:(row + 1) * 4].reshape(4, pw, 2)
-                code = np.zeros(pw, dtype=np.int32)
-                for dr in range(4):
-                    for dc in range(2):
-                        code |= cells[dr, :, dc] * _DOT[dr][dc]
-                zrow = zero_row // 4 == row
-                for c in range(pw):
-                    if c in mark_cols:
-                        segs.append(Segment("\u2502" if not code[c] else chr(0x2800 + int(code[c])),
-                                            MARK_STYLE))
-                    elif code[c]:
-                        segs.append(Segment(chr(0x2800 + int(code[c])), TRACE_STYLES[k]))
-                    else:
-                        segs.append(Segment("\u00b7" if zrow and c % 2 == 0 else " ", AXIS_STYLE))
-                strips.append(Strip(Segment.simplify(segs), W))
+                    segs = [Segment(" " * LABEL_W)]
+                c = code[row]
+                chars = np.where(c > 0, 0x2800 + c, 0x20)
+                if row == zero_cell:
+                    chars = np.where((c == 0) & (np.arange(pw) % 2 == 0), 0xB7, chars)
+                chars = np.where(mark_mask & (c == 0), 0x2502, chars)
+                cls = np.where(mark_mask, 2, np.where(c > 0, 1, 0))
+                line = "".join(map(chr, chars.tolist()))
+                cut = np.flatnonzero(np.diff(cls)) + 1
+                starts = [0, *cut.tolist()]
+                ends = [*cut.tolist(), pw]
+                styles = (AXIS_STYLE, TRACE_STYLES[k], MARK_STYLE)
+                for s0, e0 in zip(starts, ends):
+                    segs.append(Segment(line[s0:e0], styles[int(cls[s0])]))
+                strips.append(Strip(segs, W))
         # the last line: change labels, each starting at its mark
         line = [" "] * pw
         for c, lab in sorted(mark_cols.items()):

@@ -280,31 +280,27 @@ class SonarFan(Widget):
         return s
 
     def _to_strips(self, pix: np.ndarray, labels: dict, geo: FanGeometry) -> list[Strip]:
+        """One Strip per cell row: runs of equal (top, bottom) colour become one Segment."""
         w = geo.width
         strips = [Strip([Segment(self.legend[:w].ljust(w), LABEL_STYLE)], w)]
-        codes = pix[0::2] * N_COLOURS + pix[1::2]
+        by_row: dict[int, dict[int, str]] = {}
+        for (cy, cx), ch in labels.items():
+            by_row.setdefault(cy, {})[cx] = ch
+        codes = pix[0::2].astype(np.int32) * N_COLOURS + pix[1::2]
         for y in range(codes.shape[0]):
             row = codes[y]
-            cy = y + geo.top_rows
+            lab = by_row.get(y + geo.top_rows)
+            if lab:
+                row = row.copy()
+                row[list(lab)] = -1  # label cells
+            cut = (np.flatnonzero(np.diff(row)) + 1).tolist()
             segs: list[Segment] = []
-            # runs of equal style
-            change = np.flatnonzero(np.diff(row)) + 1
-            starts = np.concatenate(([0], change))
-            ends = np.concatenate((change, [w]))
-            for s0, e0 in zip(starts.tolist(), ends.tolist()):
-                st = STYLES[int(row[s0])]
-                lab = [i for i in range(s0, e0) if (cy, i) in labels]
-                if not lab:
-                    segs.append(Segment(HALF * (e0 - s0), st))
-                    continue
-                i = s0
-                for j in lab:
-                    if j > i:
-                        segs.append(Segment(HALF * (j - i), st))
-                    segs.append(Segment(labels[(cy, j)], LABEL_STYLE))
-                    i = j + 1
-                if i < e0:
-                    segs.append(Segment(HALF * (e0 - i), st))
+            for s0, e0 in zip([0, *cut], [*cut, w]):
+                code = int(row[s0])
+                if code < 0:
+                    segs.append(Segment("".join(lab[i] for i in range(s0, e0)), LABEL_STYLE))
+                else:
+                    segs.append(Segment(HALF * (e0 - s0), STYLES[code]))
             strips.append(Strip(segs, w))
         return strips
 

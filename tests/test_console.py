@@ -1,0 +1,249 @@
+"""The console under Textual's Pilot against a REAL core process (``sonarservo core``).
+
+A core subprocess runs the paper-calm simulator paced to the wall clock, armed; the app talks
+to it over the real channel (ZMQ on loopback). What the core applies is read back from its
+telemetry with a second, independent client.
+"""
+from __future__ import annotations
+
+import asyncio
+import os
+import time
+
+import pytest
+
+from console.app import ConsoleApp
+from console.screens import HelpScreen
+from console.widgets.panels import PARAMS, ModeBar
+from core.channel import CoreClient
+from core.server import free_port_pair, start_core_process
+
+SIZE = (160, 50)
+
+
+def run_async(fn):
+    """Run an async Pilot test body on a fresh event loop (no pytest-asyncio needed)."""
+    import functools
+
+    @functools.wraps(fn)
+    def wrapper(*a, **kw):
+        return asyncio.run(fn(*a, **kw))
+    return wrapper
+KX = [p.key for p in PARAMS].index("kx")
+
+
+def _start(tmp_path, address=None, name="core"):
+    proc, addr = start_core_process("paper-calm", address=address, speed=1.0, arm=True, seed=3,
+                                    log_path=tmp_path / f"{name}.log",
+                                    extra=["--defaults", str(tmp_path / "defaults.toml")])
+    return proc, addr
+
+
+def _stop(proc):
+    proc.terminate()
+    try:
+        proc.wait(timeout=10)
+    except Exception:
+        proc.kill()
+        proc.wait()
+
+
+def _telemetry(client, timeout=30.0):
+    end = time.monotonic() + timeout
+    tel = None
+    while time.monotonic() < end:
+        tel = client.poll_telemetry() or tel
+        if tel is not None:
+            return tel
+        time.sleep(0.05)
+    raise AssertionError("no telemetry from the core")
+
+
+class Core:
+    def __init__(self, proc, address):
+        self.proc, self.address = proc, address
+        self.probe = CoreClient(address)
+
+    def telemetry(self, fresh_after: float | None = None, timeout: float = 10.0) -> dict:
+        """Newest telemetry (waiting for one newer than core time ``fresh_after``)."""
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            tel = self.probe.poll_telemetry()
+            if tel is not None and (fresh_after is None or tel["t"] > fresh_after):
+                return tel
+            time.sleep(0.05)
+        raise AssertionError("no fresh telemetry from the core")
+
+
+@pytest.fixture(scope="module")
+def core(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("core")
+    proc, addr = _start(tmp)
+    c = Core(proc, addr)
+    try:
+        _telemetry(c.probe)
+        yield c
+    finally:
+        c.probe.close()
+        _stop(proc)
+
+
+_CHAR_KEYS = {".": "full_stop", "-": "minus", "+": "plus", "?": "question_mark"}
+_NAMED_CHARS = {"plus": "+", "minus": "-", "question_mark": "?", "enter": "\r"}
+
+
+async def press(pilot, *keys):
+    """Send key events through the app's driver, as Pilot.press does, but wait only for the
+    screen to process them (Pilot's idle heuristic waits up to 1 s per key while the console
+    is busy rendering 10 Hz telemetry)."""
+    from textual import events
+    app = pilot.app
+    for k in keys:
+        if len(k) == 1:
+            key, char = _CHAR_KEYS.get(k, k), k
+        else:
+            key, char = k, _NAMED_CHARS.get(k)
+        ev = events.Key(key, char)
+        ev.set_sender(app)
+        app._driver.send_message(ev)
+        await asyncio.sleep(0.01)
+        await pilot._wait_for_screen()
+    await pilot.pause(0.02)
+
+
+async def _until(pilot, pred, timeout=8.0):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if pred():
+            return True
+        await pilot.pause(0.05)
+    return False
+
+
+def _app(address):
+    return ConsoleApp(CoreClient(address), address, owns_client=True)
+
+
+async def _select(pilot, app, index):
+    for _ in range(len(PARAMS)):
+        if app.selected == index:
+            return
+        await press(pilot, "down")
+    assert app.selected == index, "down arrow does not move the parameter selection"
+
+
+@run_async
+async def test_gain_typed_in_ui_is_the_gain_the_core_applies(core):
+    app = _app(core.address)
+    async with app.run_test(size=SIZE) as pilot:
+        assert await _until(pilot, lambda: app.core_state == "ok")
+        await _select(pilot, app, KX)
+        await press(pilot, "e", *"0.93", "enter")
+        assert await _until(pilot, lambda: (app.telemetry or {}).get("gains", {}).get("kx") == 0.93)
+        assert app.last_ack == {"ok": True, "op": "set", "key": "kx", "applied": 0.93}
+        assert core.telemetry(fresh_after=app.telemetry["t"])["gains"]["kx"] == 0.93
+        # step keys: + adds the increment shown (0.05) to the acked value
+        await press(pilot, "plus")
+        assert await _until(pilot, lambda: app.telemetry["gains"]["kx"] == pytest.approx(0.98))
+        assert core.telemetry(fresh_after=app.telemetry["t"])["gains"]["kx"] == pytest.approx(0.98)
+        # the change is marked on the error plots
+        assert any("kx=0.98" in lab for _, lab in app.query_one("#plots").marks)
+        # revert: back to the run's starting values
+        await press(pilot, "r")
+        assert await _until(pilot, lambda: app.telemetry["gains"]["kx"] == 0.7)
+        assert core.telemetry(fresh_after=app.telemetry["t"])["gains"]["kx"] == 0.7
+        await app.action_quit()
+
+
+@run_async
+async def test_invalid_entries_refused_with_reason_and_nothing_applied(core):
+    app = _app(core.address)
+    async with app.run_test(size=SIZE) as pilot:
+        assert await _until(pilot, lambda: app.core_state == "ok")
+        before = core.telemetry()
+        await _select(pilot, app, KX)
+        await press(pilot, "e", *"abc", "enter")
+        assert "kx: 'abc' is not a number" in app.message and "nothing changed" in app.message
+        await press(pilot, "e", *"7", "enter")  # bounds of kx are (0, 5]
+        assert "kx: 7 is out of bounds (0, 5]" in app.message
+        await press(pilot, "e", *"-0.1", "enter")
+        assert "out of bounds" in app.message
+        await _select(pilot, app, 0)  # x_d in [0.5, 30] m
+        await press(pilot, "e", *"0.2", "enter")
+        assert "x_d: 0.2 is out of bounds [0.5, 30] m" in app.message
+        await pilot.pause(0.5)
+        assert app.last_ack is None  # nothing was sent
+        after = core.telemetry(fresh_after=before["t"])
+        assert after["gains"] == before["gains"] and after["setpoint"] == before["setpoint"]
+        await app.action_quit()
+
+
+@run_async
+async def test_stop_key_zeros_thrust_while_typing_in_the_entry_box(core):
+    app = _app(core.address)
+    async with app.run_test(size=SIZE) as pilot:
+        assert await _until(pilot, lambda: app.core_state == "ok")
+        if not app.telemetry["armed"]:
+            await press(pilot, "a")
+        assert await _until(pilot, lambda: app.telemetry["armed"]
+                            and any(abs(v) > 1e-3 for v in app.telemetry["tau"]))
+        await press(pilot, "e", *"1.2")
+        entry = app.query_one("#entry")
+        assert app.focused is entry and entry.value == "1.2"
+        t_press = app.telemetry["t"]
+        await press(pilot, "ctrl+x")
+        assert entry.value == "1.2"  # the key went to the stop action, not into the box
+        assert await _until(pilot, lambda: app.telemetry["t"] > t_press and not app.telemetry["armed"], 3)
+        tel = core.telemetry(fresh_after=t_press)
+        assert tel["tau"] == [0.0, 0.0, 0.0, 0.0] and tel["armed"] is False
+        assert tel["mode"] == "FAILSAFE" and tel["mode_reason"] == "stop command"
+        # re-arm from the keyboard for the other tests (Esc leaves the box first)
+        await press(pilot, "escape", "a")
+        assert await _until(pilot, lambda: app.telemetry["armed"] is True)
+        await app.action_quit()
+
+
+@run_async
+async def test_help_screen_lists_every_binding(core):
+    app = _app(core.address)
+    async with app.run_test(size=SIZE) as pilot:
+        await press(pilot, "question_mark")
+        assert isinstance(app.screen, HelpScreen)
+        from rich.console import Console
+        con = Console(width=120, record=True, file=open(os.devnull, "w"))
+        con.print(app.screen.table)
+        text = con.export_text()
+        for b in app.BINDINGS:  # every key, what it does, and its id
+            line = next((ln for ln in text.splitlines() if f" {b.id} " in f" {ln} "), None)
+            assert line is not None, b.id
+            assert b.description in line
+        await press(pilot, "ctrl+x")  # the stop key works on the help screen too
+        assert await _until(pilot, lambda: app.last_ack is not None and app.last_ack["op"] == "stop")
+        await press(pilot, "escape")
+        assert not isinstance(app.screen, HelpScreen)
+        await press(pilot, "a")
+        assert await _until(pilot, lambda: app.telemetry and app.telemetry["armed"] is True)
+        await app.action_quit()
+
+
+@run_async
+async def test_core_lost_is_shown_and_a_restarted_core_is_picked_up(tmp_path):
+    address = f"tcp://127.0.0.1:{free_port_pair()}"
+    proc, _ = _start(tmp_path, address, "first")
+    app = _app(address)
+    try:
+        async with app.run_test(size=SIZE) as pilot:
+            assert await _until(pilot, lambda: app.core_state == "ok", 30)
+            await asyncio.get_running_loop().run_in_executor(None, _stop, proc)
+            assert await _until(pilot, lambda: app.core_state == "lost", 5)
+            assert "CORE LOST" in app.query_one(ModeBar).text.plain
+            proc, _ = _start(tmp_path, address, "second")
+            assert await _until(pilot, lambda: app.core_state == "ok", 30)
+            assert "CORE LOST" not in app.query_one(ModeBar).text.plain
+            # commands reach the new core too
+            await press(pilot, "d")
+            assert await _until(pilot, lambda: app.last_ack is not None and app.last_ack.get("op") == "disarm"
+                                and app.last_ack["ok"], 5)
+            await app.action_quit()
+    finally:
+        _stop(proc)
