@@ -14,10 +14,11 @@ from sim.scenario import load_scenario
 # paper §III steady-state bounds: x (m), psi (deg), z (m), along-wall speed (m/s, 1 s averages)
 CALM = {"ex_max_m": 0.05, "epsi_max_deg": 5.0, "ez_max_m": 0.03, "eydot_max_mps": 0.005}
 WAVES = {"ex_max_m": 0.08, "epsi_max_deg": 10.0, "ez_max_m": 0.05, "eydot_max_mps": 0.02}
-# each 120 s run costs ~3.5 s of CPU here (more wall time on a loaded machine), so the test
-# takes seeds 1-6 and 1-3; bench/bench_run.py --seeds 10 runs all ten of both (README table)
-CALM_SEEDS = (1, 2, 3, 4, 5, 6)
-WAVES_SEEDS = (1, 2, 3)
+# each 120 s run costs 2-3.5 s of CPU here (more wall time on a loaded machine): all ten
+# calm seeds (the acceptance point), two wave seeds; bench/bench_run.py --seeds 10 runs
+# all ten of both (README table)
+CALM_SEEDS = tuple(range(1, 11))
+WAVES_SEEDS = (1, 2)
 
 
 def _check(summary: dict, bounds: dict) -> None:
