@@ -186,6 +186,9 @@ class Engine:
         self._autopilot: AutopilotState | None = None
         self._armed_t: float | None = None
         self._health_t = -math.inf
+        # start the estimator's history at the link's current time, so that a frame captured
+        # before the first tick (e.g. at t = 0, delivered after the sonar latency) can be used
+        self.estimate = self.fusion.propagate(self.t)
         self._samples_tick = {"dvl": 0, "gyro": 0, "attitude": 0, "depth": 0, "sonar": 0}
 
     # ----------------------------------------------------------------------------------------

@@ -81,8 +81,8 @@ def test_arm_searches_then_servos_on_first_accepted_fix():
     # before any fix: station keeping, depth 0.2 m < 0.75 m so push down, nothing in surge/sway
     assert eng.tau[2] > 5.0 and abs(eng.tau[0]) < 0.05 and abs(eng.tau[1]) < 0.05  # DVL noise only
     t_servo = run_until(eng, link, lambda e: e.mode == "SERVOING", 3.0)
-    # first frame captured at 0.5 s, delivered 0.2 s later
-    assert 0.69 <= t_servo <= 0.75
+    # first frame captured at t = 0, delivered after the 0.2 s sonar latency
+    assert 0.2 <= t_servo <= 0.22 + 1e-9
     assert eng.mode_reason == "wall acquired"
     assert eng.tau[0] > 5.0  # 1.5 m too far: drive towards the wall
 
@@ -222,10 +222,8 @@ def test_telemetry_is_strict_json_with_the_console_schema():
     assert tel["loop"]["rate_hz"] == pytest.approx(50.0)
     assert {"dvl", "gyro", "depth", "sonar"} <= set(tel["links"])
     assert tel["links"]["sonar"]["rate_hz"] == pytest.approx(2.0, rel=0.05)
-    # frames captured at 0, 0.5, 1.0, 1.5 s arrive 0.2 s later; the one at 0 s predates the
-    # estimator's first tick and may be refused by it (counted as rejected then)
-    assert tel["frame_id"] == 4 and tel["fixes_accepted"] + tel["fixes_rejected"] == 4
-    assert tel["fixes_accepted"] >= 3
+    # frames captured at 0, 0.5, 1.0, 1.5 s arrive 0.2 s later, all used
+    assert tel["frame_id"] == 4 and tel["fixes_accepted"] == 4 and tel["fixes_rejected"] == 0
     # truth and estimate agree to a few cm 2 s into the run
     assert abs(tel["truth"]["x"] - tel["estimate"]["x"]) < 0.06
     # e_x is the distance error x - x_d (too far = positive)
