@@ -252,3 +252,20 @@ def test_lockstep_runs_whole_periods_and_realtime_paces_sim_time():
     assert sim.t == pytest.approx(1.0 + n * 0.02)  # one control period of sim time per tick
     with pytest.raises(ValueError, match="speed"):
         run_realtime(eng, link, speed=0.0, stop=stop)
+
+
+def test_lost_wall_yaw_search_turns_at_the_configured_rate():
+    import dataclasses
+    sim, link, _ = make()
+    _, _, cfg = build(load_scenario("paper-calm"), 1)
+    eng = Engine(link, dataclasses.replace(cfg, search_yaw_rate_deg_s=5.0, lost_wall_timeout_s=1.0))
+    eng.command({"op": "arm"})
+    run_lockstep(eng, link, 8.0)
+    eng.command({"op": "set", "key": "threshold", "value": 255})  # the sonar goes blind
+    run_until(eng, link, lambda e: e.mode == "LOST WALL", 12.0)
+    run_lockstep(eng, link, 6.0)
+    assert eng.mode == "LOST WALL"
+    assert math.degrees(sim.nu[5]) == pytest.approx(5.0, abs=0.5)  # yaw rate, deg/s
+    assert abs(sim.nu[0]) < 0.05 and abs(sim.nu[1]) < 0.05          # no surge/sway drive
+    with pytest.raises(ValueError, match="search_yaw_rate_deg_s: 45 is out of bounds"):
+        dataclasses.replace(cfg, search_yaw_rate_deg_s=45.0)
