@@ -106,9 +106,23 @@ async def press(pilot, *keys):
         ev = events.Key(key, char)
         ev.set_sender(app)
         app._driver.send_message(ev)
-        await asyncio.sleep(0.01)
+        await asyncio.sleep(0.02)
         await pilot._wait_for_screen()
-    await pilot.pause(0.02)
+        await pilot._wait_for_screen()
+    await asyncio.sleep(0.02)
+
+
+async def type_value(pilot, text, submit=True):
+    """Open the entry box with 'e', type ``text`` and (by default) press Enter."""
+    app = pilot.app
+    entry = app.query_one("#entry")
+    await press(pilot, "e")
+    assert await _until(pilot, lambda: app.focused is entry, 3), "'e' did not open the entry box"
+    await press(pilot, *text)
+    assert await _until(pilot, lambda: entry.value == text, 3), f"typed {entry.value!r}, not {text!r}"
+    if submit:
+        await press(pilot, "enter")
+        assert await _until(pilot, lambda: app.focused is None, 3), "Enter did not leave the entry box"
 
 
 async def _until(pilot, pred, timeout=8.0):
@@ -138,7 +152,7 @@ async def test_gain_typed_in_ui_is_the_gain_the_core_applies(core):
     async with app.run_test(size=SIZE) as pilot:
         assert await _until(pilot, lambda: app.core_state == "ok")
         await _select(pilot, app, KX)
-        await press(pilot, "e", *"0.93", "enter")
+        await type_value(pilot, "0.93")
         assert await _until(pilot, lambda: (app.telemetry or {}).get("gains", {}).get("kx") == 0.93)
         assert app.last_ack == {"ok": True, "op": "set", "key": "kx", "applied": 0.93}
         assert core.telemetry(fresh_after=app.telemetry["t"])["gains"]["kx"] == 0.93
@@ -162,14 +176,14 @@ async def test_invalid_entries_refused_with_reason_and_nothing_applied(core):
         assert await _until(pilot, lambda: app.core_state == "ok")
         before = core.telemetry()
         await _select(pilot, app, KX)
-        await press(pilot, "e", *"abc", "enter")
+        await type_value(pilot, "abc")
         assert "kx: 'abc' is not a number" in app.message and "nothing changed" in app.message
-        await press(pilot, "e", *"7", "enter")  # bounds of kx are (0, 5]
+        await type_value(pilot, "7")  # bounds of kx are (0, 5]
         assert "kx: 7 is out of bounds (0, 5]" in app.message
-        await press(pilot, "e", *"-0.1", "enter")
+        await type_value(pilot, "-0.1")
         assert "out of bounds" in app.message
         await _select(pilot, app, 0)  # x_d in [0.5, 30] m
-        await press(pilot, "e", *"0.2", "enter")
+        await type_value(pilot, "0.2")
         assert "x_d: 0.2 is out of bounds [0.5, 30] m" in app.message
         await pilot.pause(0.5)
         assert app.last_ack is None  # nothing was sent
@@ -187,7 +201,7 @@ async def test_stop_key_zeros_thrust_while_typing_in_the_entry_box(core):
             await press(pilot, "a")
         assert await _until(pilot, lambda: app.telemetry["armed"]
                             and any(abs(v) > 1e-3 for v in app.telemetry["tau"]))
-        await press(pilot, "e", *"1.2")
+        await type_value(pilot, "1.2", submit=False)
         entry = app.query_one("#entry")
         assert app.focused is entry and entry.value == "1.2"
         t_press = app.telemetry["t"]

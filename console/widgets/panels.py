@@ -120,20 +120,28 @@ class TuningTable(TextPanel):
     """Setpoints and gains as the core applies them (from telemetry), the selection and steps."""
 
     def show(self, tel: dict | None, selected: int, steps: dict[str, float], start: dict) -> None:
+        wide = self.size.width >= 48 or self.size.width == 0  # narrow: no 'start' column
         t = Text()
-        t.append(f"{'setpoint / gain':<16}{'core':>10}{'start':>10}{'step':>9}\n", style="bold underline")
+        head = f"{'setpoint / gain':<{21 if wide else 16}}{'core':>10}" + (f"{'start':>10}" if wide else "") + f"{'step':>9}"
+        t.append(head + "\n", style="bold underline")
         for i, p in enumerate(PARAMS):
             v = ((tel or {}).get(p.table) or {}).get(p.key)
             s0 = start.get(p.key)
             mark = "\u25b6 " if i == selected else "  "
             changed = v is not None and s0 is not None and abs(v - s0) > 1e-12
             style = "reverse" if i == selected else ""
-            t.append(f"{mark}{p.key:<10}{p.unit:>4}", style=style)
+            unit = p.unit if wide else p.unit[:4]
+            t.append(f"{mark}{p.key:<10}{unit:>{9 if wide else 4}}", style=style)
             t.append(f"{fmt(v, '10.4g')}", style=(style + " bold yellow") if changed else style)
-            t.append(f"{fmt(s0, '10.4g')}{steps[p.key]:9.3g}", style=style)
+            t.append((f"{fmt(s0, '10.4g')}" if wide else "") + f"{steps[p.key]:9.3g}", style=style)
             t.append("\n")
         t.rstrip()
         self.set_text(t)
+
+    def on_resize(self, event) -> None:
+        app = self.app
+        if hasattr(app, "_render_all"):
+            app._render_all()
 
 
 class LinksPanel(TextPanel):
