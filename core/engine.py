@@ -27,7 +27,7 @@ from __future__ import annotations
 import math
 import time
 from collections import deque
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
@@ -351,6 +351,12 @@ class Engine:
         except Exception as exc:  # a broken link must not stop the loop
             return f"link health unavailable: {exc}"
         for name, h in health.items():
+            key = f"link:{name}"
+            if h.stale and key not in self._stale_alerted and math.isfinite(h.age_s):
+                self._stale_alerted.add(key)
+                self._alert("warning", f"{name} stale ({h.age_s:.2f} s since last sample)")
+            elif not h.stale:
+                self._stale_alerted.discard(key)
             if not h.connected:
                 since = self._down_since.setdefault(name, t)
                 if t - since >= self.config.link_down_timeout_s:
@@ -360,6 +366,10 @@ class Engine:
         return None
 
     def _update_mode(self, t: float, est: Estimate) -> None:
+        link_problem = None
+        if t - self._health_t >= HEALTH_CHECK_S:  # also while disarmed: stale alerts
+            self._health_t = t
+            link_problem = self._link_problem(t)
         if not self.link.armed:
             # a latched failsafe (stop, link error) stays visible while the link is disarmed
             if self.mode != DISARMED and not self._failsafe_latched:
@@ -368,10 +378,7 @@ class Engine:
             return
         if self._failsafe_latched:
             return
-        problem = self._nav_problem(t)
-        if problem is None and t - self._health_t >= HEALTH_CHECK_S:
-            self._health_t = t
-            problem = self._link_problem(t)
+        problem = self._nav_problem(t) or link_problem
         if problem:
             self._failsafe_latched = True
             self._set_mode(FAILSAFE, problem)
@@ -393,7 +400,6 @@ class Engine:
                 self._set_mode(SERVOING, "wall reacquired")
 
     def _control(self, est: Estimate) -> np.ndarray:
-        sp = self.follower.setpoint
         if self.mode == SERVOING:
             out = self.follower.step(est.x, est.psi, est.z, est.phi, est.theta, est.u, est.v, est.w, est.r)
             self.tau_raw, self.saturated = out.tau_raw, out.saturated

@@ -121,6 +121,7 @@ def test_failsafe_when_dvl_goes_silent_is_latched_until_rearmed():
     np.testing.assert_array_equal(eng.tau, np.zeros(4))
     np.testing.assert_array_equal(sim.tau_command, np.zeros(4))
     assert any(a["level"] == "alarm" and "FAILSAFE" in a["text"] for a in eng.alerts)
+    assert any(a["text"].startswith("dvl stale") for a in eng.alerts)
     # refused while the DVL is still silent
     ack = eng.command({"op": "arm"})
     assert not ack["ok"] and "dvl" in ack["error"]
