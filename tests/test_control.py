@@ -9,7 +9,8 @@ import pytest
 from core.control import (Gains, NominalModel, Setpoint, WallFollower, dynamic_control,
                           kinematic_control, kinematic_control_rates, saturate)
 
-PAPER = Gains(kx=0.7, kz=0.5, kpsi=0.35, ku=0.5, kv=0.2, kw=0.5, kr=0.5)
+PAPER = Gains(kx=0.7, kz=0.5, kpsi=0.35, ku=0.5, kv=0.2, kw=0.5, kr=0.5)  # as printed
+PAPER_SI = Gains()  # the defaults: printed kinematic gains, dynamic gains x tau_max, kv 10
 
 
 def simple_model() -> NominalModel:
@@ -174,32 +175,36 @@ def test_scalar_eq8_equals_matrix_form_with_coriolis_and_restoring():
 
 
 def _closed_loop_on_truth(model_error: float, seed: int, x0: float, psi0_deg: float, z0: float,
-                          duration: float = 60.0):
-    """Eqs. 7-8 at 50 Hz on the simulator's true state (sim.dynamics RK4, 10 ms, thruster lag),
-    wall facing north 5 m ahead. Returns rows (t, x - x_d, psi_deg, z - z_d, ydot - ydot_d)."""
-    from sim.dynamics import VehicleModel
+                          duration: float = 60.0, model: NominalModel | None = None,
+                          gains: Gains | None = None):
+    """Eqs. 7-8 at 50 Hz on the true state of the simulator (sim.simulator.Simulator: RK4 at
+    10 ms, thruster saturation and lag; no sensors, no sonar), wall facing north 5 m ahead.
+    Returns rows (t, x - x_d, psi_deg, z - z_d, ydot - ydot_d)."""
+    from core.runner import true_wall_state
     from sim.params import make_params
-    from sim.world import Wall
+    from sim.simulator import Simulator
+    from sim.world import Wall, World
 
     wall = Wall((5.0, 0.0), 0.0)
     params = make_params()
-    model = NominalModel.from_params(params)
-    if model_error:
-        model = model.perturbed(model_error, np.random.default_rng(seed))
+    if model is None:
+        model = NominalModel.from_params(params)
+        if model_error:
+            model = model.perturbed(model_error, np.random.default_rng(seed))
     psi0 = math.radians(psi0_deg)
-    vm = VehicleModel(params, eta0=[5.0 - x0 - 0.35 * math.cos(psi0), -0.35 * math.sin(psi0), z0, 0, 0, psi0],
-                      dt=0.01)
-    wf = WallFollower(model, PAPER, Setpoint(x_d=2.5, psi_d=0.0, z_d=0.75, ydot_d=0.025))
+    eta0 = [5.0 - x0 - 0.35 * math.cos(psi0), -0.35 * math.sin(psi0), z0, 0, 0, psi0]
+    sim = Simulator(params, World((wall,), 4.0), eta0, np.zeros(6), seed,
+                    sensors_config=False, sonar_config=False)
+    sim.arm()
+    wf = WallFollower(model, gains or PAPER_SI, Setpoint(x_d=2.5, psi_d=0.0, z_d=0.75, ydot_d=0.025))
     rows = []
     for _ in range(int(duration * 50)):
-        n, e, z, phi, theta, psi = vm.x[:6]
-        u, v, w, p, q, r = vm.x[6:12]
-        ps = np.array([n + 0.35 * math.cos(psi) * math.cos(theta), e + 0.35 * math.sin(psi) * math.cos(theta)])
-        x, pw = wall.distance(ps), wall.relative_yaw(psi)
-        out = wf.step(x, pw, z, phi, theta, u, v, w, r)
-        vm.set_command([out.tau[0], out.tau[1], out.tau[2], 0.0, 0.0, out.tau[3]])
-        vm.step(2)
-        rows.append((vm.t, out.e_x, math.degrees(pw), out.e_z, out.e_ydot))
+        eta, nu = sim.eta, sim.nu
+        x, pw, z, _ = true_wall_state(eta, nu, wall)
+        out = wf.step(x, pw, z, eta[3], eta[4], nu[0], nu[1], nu[2], nu[5])
+        sim.set_tau(out.tau)
+        sim.step(2)
+        rows.append((sim.t, out.e_x, math.degrees(pw), out.e_z, out.e_ydot))
     return np.array(rows)
 
 
@@ -221,3 +226,25 @@ def test_closed_loop_on_true_state_converges_from_away(model_error, seed, x0, ps
     assert np.abs(ydot_avg).max() < 0.005
     # and no collision with the wall on the way in
     assert (rows[:, 1] + 2.5).min() > 1.0
+
+
+@pytest.mark.parametrize("kv", [0.2, 10.0])
+def test_sway_error_from_model_error_matches_the_steady_state_of_eq8(kv):
+    """Why the paper's kv = 0.2 N s/m fails the 5 mm/s bound in SI: with the nominal sway
+    damping 20 % high (Yv, Yvv x 1.2, the rest exact) the steady sway velocity v solves
+    D(v) v = 1.2 D(v) v_d - kv (v - v_d), D(v) = 15 + 150 |v| (eq. 8's feed-forward evaluated
+    at the measured v). kv = 0.2: v - v_d = 4.94 mm/s, the whole calm-water budget; kv = 10:
+    3.26 mm/s. The closed loop on the true state reproduces both."""
+    v_d = 0.025
+    lo, hi = v_d, 2 * v_d   # bisection on f(v) = D v - 1.2 D v_d + kv (v - v_d), f(v_d) < 0
+    f = lambda v: (15 + 150 * v) * v - 1.2 * (15 + 150 * v) * v_d + kv * (v - v_d)  # noqa: E731
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if f(mid) < 0 else (lo, mid)
+    expected = lo - v_d
+    assert expected == pytest.approx(0.00494 if kv == 0.2 else 0.00326, abs=5e-5)
+    model = NominalModel.from_params({"Yv": 18.0, "Yvv": 180.0})
+    gains = Gains(kv=kv)
+    rows = _closed_loop_on_truth(0.0, 0, 2.5, 0.0, 0.75, duration=50.0, model=model, gains=gains)
+    late = rows[:, 0] >= 35.0
+    assert rows[late, 4].mean() == pytest.approx(expected, abs=3e-4)
