@@ -279,6 +279,18 @@ def _check_frame(frame: SonarFrame) -> None:
         raise ValueError(f"frame.range_start: {frame.range_start!r} must be >= 0 m")
 
 
+def gaussian_kernel(k: int) -> np.ndarray:
+    """1-D Gaussian smoothing kernel of odd size k, shape (k, 1) float32, summing to 1, with
+    OpenCV's default sigma for that size, ``0.3 ((k - 1) / 2 - 1) + 0.8`` (1.4 px for 7).
+
+    Applied along range and across beams (``cv2.sepFilter2D``) it is the paper's k x k Gaussian;
+    ``cv2.sepFilter2D`` is about twice as fast as ``cv2.GaussianBlur`` on the small windows the
+    search smooths (it differs from GaussianBlur's fixed-point result by at most 1 level).
+    """
+    return _GAUSS.setdefault(k, cv2.getGaussianKernel(k, 0).astype(np.float32))
+
+
+_GAUSS: dict[int, np.ndarray] = {}
 SEARCH_CHUNK_BINS = 256
 SEARCH_MERGE_GAP_BEAMS = 16
 SEARCH_MAX_BLOCKS = 4
@@ -311,7 +323,9 @@ def _first_crossings(range_major: np.ndarray, cfg: DetectorConfig
     nbin, nbeam = range_major.shape
     k = cfg.smooth_px
     half = k // 2
-    ksize = (k, k) if cfg.smooth_mode == "2d" else (k, 1)  # (along range, across beams)
+    if k:
+        kx = gaussian_kernel(k)                                   # along range
+        ky = kx if cfg.smooth_mode == "2d" else np.ones((1, 1), np.float32)  # across beams
     thr = np.uint8(math.floor(cfg.threshold))  # integer I: I > thr <=> I > floor(thr)
     idx = np.full(nbeam, -1, np.int64)
     i0 = np.zeros(nbeam)
@@ -325,6 +339,8 @@ def _first_crossings(range_major: np.ndarray, cfg: DetectorConfig
     chunk = SEARCH_CHUNK_BINS
     while a < nbin:
         b = min(nbin, a + chunk)
+        if nbin - b < chunk:  # no short last chunk: one call instead of two
+            b = nbin
         chunk *= 2  # few, growing chunks: per-call overhead stays small on long ranges
         lo, hi = max(0, a - margin), min(nbin, b + half)
         for b_lo, b_hi in runs:
@@ -332,7 +348,7 @@ def _first_crossings(range_major: np.ndarray, cfg: DetectorConfig
             # beam-major window (one contiguous row per beam), transposed only as needed
             win = cv2.transpose(range_major[lo:hi, blo:bhi])
             if k:
-                win = cv2.GaussianBlur(win, ksize, 0, borderType=cv2.BORDER_REPLICATE)
+                win = cv2.sepFilter2D(win, -1, kx, ky, borderType=cv2.BORDER_REPLICATE)
             # rows b_lo..b_hi of the block, columns a..b of the chunk
             sub = win[b_lo - blo:b_hi - blo, a - lo:b - lo]
             mask = sub > thr
@@ -379,7 +395,8 @@ def _first_crossings(range_major: np.ndarray, cfg: DetectorConfig
 def first_returns(frame: SonarFrame, cfg: DetectorConfig) -> np.ndarray:
     """Leading edge of the first return above the threshold in each beam, as (X, Y) points.
 
-    Smoothing (``cv2.GaussianBlur``) runs on the gated, beam-limited crop of the frame,
+    Smoothing (:func:`gaussian_kernel`, separable, ``cv2.sepFilter2D``) runs on the gated,
+    beam-limited crop of the frame,
     transposed to beam-major so that the first-return search is a contiguous ``argmax`` per
     beam. The range of a return is the linear interpolation of the threshold crossing between
     the last bin below and the first bin above it (sub-bin), converted to Cartesian with the

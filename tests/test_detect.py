@@ -236,7 +236,8 @@ def test_chunked_first_return_search_equals_smoothing_the_whole_frame():
     cfg = DetectorConfig()
     pts = first_returns(f, cfg)
     k0 = int(math.ceil((cfg.min_range_m - f.range_start) / f.bin_m - 0.5))
-    sm = cv2.GaussianBlur(f.image[k0:], (7, 7), 0, borderType=cv2.BORDER_REPLICATE)
+    g = cv2.getGaussianKernel(7, 0).astype(np.float32)     # the whole gated frame at once
+    sm = cv2.sepFilter2D(f.image[k0:], -1, g, g, borderType=cv2.BORDER_REPLICATE)
     mask = sm > int(cfg.threshold)
     ref = []
     for j in range(f.n_beams):
