@@ -13,6 +13,23 @@ import time
 from typing import Any, Callable
 
 
+def _safe_tick(engine: Any, link: Any) -> None:
+    """One tick; if the engine itself raises, command zero thrust and disarm before the
+    error propagates (a dead loop must not leave the last thrust command in force)."""
+    try:
+        engine.tick()
+    except BaseException:
+        try:
+            link.send_tau([0.0, 0.0, 0.0, 0.0])
+        except Exception:
+            pass
+        try:
+            link.disarm()
+        except Exception:
+            pass
+        raise
+
+
 def run_lockstep(engine: Any, simlink: Any, duration: float,
                  on_tick: Callable[[Any], None] | None = None) -> int:
     """Run ``duration`` seconds of simulated time in lockstep.
@@ -37,7 +54,7 @@ def run_lockstep(engine: Any, simlink: Any, duration: float,
     n = int(round(duration / period))
     for _ in range(n):
         simlink.advance(period)
-        engine.tick()
+        _safe_tick(engine, simlink)
         if on_tick is not None:
             on_tick(engine)
     return n
@@ -89,7 +106,7 @@ def run_realtime(engine: Any, link: Any, rate_hz: float | None = None, speed: fl
             break
         if advance is not None:
             advance(period)
-        engine.tick()
+        _safe_tick(engine, link)
         n += 1
         if on_tick is not None:
             on_tick(engine)

@@ -270,3 +270,18 @@ def test_lost_wall_yaw_search_turns_at_the_configured_rate():
     assert abs(sim.nu[0]) < 0.05 and abs(sim.nu[1]) < 0.05          # no surge/sway drive
     with pytest.raises(ValueError, match="search_yaw_rate_deg_s: 45 is out of bounds"):
         dataclasses.replace(cfg, search_yaw_rate_deg_s=45.0)
+
+
+def test_a_crashing_engine_leaves_zero_thrust_and_a_disarmed_link():
+    sim, link, eng = make()
+    eng.command({"op": "arm"})
+    run_lockstep(eng, link, 2.0)
+    assert np.abs(sim.tau_command).max() > 1.0
+
+    def boom(*a, **k):
+        raise RuntimeError("bug in the control law")
+    eng.follower.step = boom
+    with pytest.raises(RuntimeError, match="bug in the control law"):
+        run_lockstep(eng, link, 1.0)
+    assert not sim.armed
+    np.testing.assert_array_equal(sim.tau_command, np.zeros(4))
