@@ -526,7 +526,7 @@ def fit_ransac(pts: np.ndarray, tol: float, iters: int, rng: np.random.Generator
     res -= c[:, None]
     np.abs(res, out=res)
     inl = res < np.float32(tol)
-    count = np.count_nonzero(inl, axis=1)
+    count = inl.view(np.uint8).sum(axis=1, dtype=np.int32)  # inliers per hypothesis
     count[~ok] = -1
     best = count.max()
     cand = np.flatnonzero(count == best)

@@ -74,7 +74,7 @@ def test_ransac_fix_within_3cm_and_1deg_rms_over_25_rendered_poses(frames):
         ex.append(fix.x - f.truth.x)
         ep.append(math.degrees(fix.psi - f.truth.psi))
     rms_x, rms_psi = float(np.sqrt(np.mean(np.square(ex)))), float(np.sqrt(np.mean(np.square(ep))))
-    # measured: 1.7 cm and 0.04 deg RMS. The leading edge reads 1-2.3 cm short, growing with
+    # measured: 1.7 cm and 0.05 deg RMS. The leading edge reads 1-2.3 cm short, growing with
     # range and obliquity: the renderer's beam overlap and the 7x7 smoothing across beams
     # mix in the neighbouring beams' nearer wall echo (a real sonar's beams overlap too)
     assert rms_x < 0.03, f"RMS distance error {rms_x * 100:.2f} cm"
