@@ -266,8 +266,15 @@ class WallEstimator:
         """
         t = float(t)
         if self._ticks and t < self._ticks[-1].t:
-            raise ValueError(f"propagate: t = {t:.6f} s is before the last tick "
-                             f"{self._ticks[-1].t:.6f} s")
+            last = self._ticks[-1]
+            if last.t == self._fix_t and (len(self._ticks) < 2 or self._ticks[-2].t <= t):
+                # a fix stamped ahead of the control clock (clock offset between the sonar
+                # and the core): take it as captured now rather than stop the loop
+                self._ticks[-1] = last._replace(t=t)
+                self._fix_t = t
+            else:
+                raise ValueError(f"propagate: t = {t:.6f} s is before the last tick "
+                                 f"{last.t:.6f} s")
         inp, uvw, why = self._inputs(t)
         if self._ticks and t == self._ticks[-1].t:
             # same instant again (or a fix was just applied at t): keep the state, refresh

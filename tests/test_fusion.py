@@ -275,3 +275,16 @@ def test_detector_and_fusion_track_rendered_wall_within_3cm_while_turning_toward
     assert np.abs(errs_psi).max() < 0.5                # measured 0.08 deg
     # the vehicle closed on the wall by more than a metre meanwhile
     assert sonar_truth(p, yaw)[1] < 3.0
+
+
+def test_fix_stamped_ahead_of_the_control_clock_is_taken_as_now():
+    est = WallEstimator()
+    feed(est, 0.0, 0.1, 0.0, 0.0)
+    est.propagate(0.0)
+    est.propagate(DT)
+    assert est.on_fix(fix(DT + 0.05, 3.0, 0.1))   # sonar clock 50 ms ahead
+    e = est.propagate(2 * DT)                      # before the fix's stamp: no exception
+    assert e.x == pytest.approx(3.0) and e.psi == pytest.approx(0.1)
+    assert est.fix_age(2 * DT) == 0.0
+    e = est.propagate(3 * DT)
+    assert e.x == pytest.approx(3.0 - 0.1 * math.cos(0.1) * DT, abs=1e-12)
