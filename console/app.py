@@ -20,6 +20,7 @@ import queue
 import sys
 import tempfile
 import threading
+import time
 from pathlib import Path
 from typing import Any
 
@@ -432,6 +433,16 @@ def main(argv: list[str] | None = None) -> int:
         proc, address = start_core_process(args.scenario or "paper-calm", args.link, speed=args.speed,
                                            arm=not args.no_arm and not args.link, seed=args.seed,
                                            log_path=log)
+        # wait (up to 20 s) for the core to say it listens; one that cannot start (bad
+        # scenario, link file, defaults) fails here with its message, before any UI
+        end = time.monotonic() + 20.0
+        while (rc := proc.poll()) is None and time.monotonic() < end:
+            if "listening on" in Path(log).read_text(errors="replace"):
+                break
+            time.sleep(0.05)
+        if rc is not None:
+            tail = Path(log).read_text(errors="replace").strip().splitlines()[-5:]
+            return fail(f"embedded core exited with code {rc}:\n  " + "\n  ".join(tail))
     try:
         client = CoreClient(address, key)
     except ChannelError as e:

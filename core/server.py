@@ -282,7 +282,7 @@ def start_core_process(scenario: str = "paper-calm", link_file: str | None = Non
     address = address or f"tcp://127.0.0.1:{free_port_pair()}"
     argv = [sys.executable, "-m", "core.server"]
     argv += ["--link", str(link_file)] if link_file else [str(scenario)]
-    argv += ["--listen", address, "--speed", repr(float(speed))]
+    argv += ["--listen", address, "--speed", repr(float(speed)), "--exit-with-parent"]
     if arm and not link_file:
         argv.append("--arm")
     if seed is not None:
@@ -317,7 +317,21 @@ def _parser() -> argparse.ArgumentParser:
                    help="first run S simulated seconds in lockstep (simulator only)")
     p.add_argument("--hold", action="store_true",
                    help="do not tick: serve the engine as it is (after --warmup): fixed screens")
+    p.add_argument("--exit-with-parent", action="store_true",
+                   help="stop when the process that started this core dies (embedded cores)")
     return p
+
+
+def _watch_parent(stop: threading.Event, interval_s: float = 0.5) -> None:
+    """Set ``stop`` once this process is re-parented (its parent died, e.g. a killed console)."""
+    ppid = os.getppid()
+
+    def run() -> None:
+        while not stop.wait(interval_s):
+            if os.getppid() != ppid:
+                print("sonarservo core: parent process gone, stopping", file=sys.stderr, flush=True)
+                stop.set()
+    threading.Thread(target=run, name="parent-watch", daemon=True).start()
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -360,6 +374,8 @@ def main(argv: list[str] | None = None) -> int:
     import signal
     for sig in (signal.SIGTERM, signal.SIGINT, signal.SIGHUP):
         signal.signal(sig, lambda *_: stop.set())
+    if args.exit_with_parent:
+        _watch_parent(stop)
     print(f"sonarservo core: {'simulator ' + (args.scenario or 'paper-calm') if is_sim else 'link ' + args.link}"
           f" listening on {server.address}{' (CURVE)' if key else ''}", flush=True)
     try:
