@@ -15,8 +15,8 @@ from sim.scenario import load_scenario
 CALM = {"ex_max_m": 0.05, "epsi_max_deg": 5.0, "ez_max_m": 0.03, "eydot_max_mps": 0.005}
 WAVES = {"ex_max_m": 0.08, "epsi_max_deg": 10.0, "ez_max_m": 0.05, "eydot_max_mps": 0.02}
 # each 120 s run costs 2-3.5 s of CPU here (several times that in wall time on the loaded
-# shared machine), so the test takes five calm and two wave seeds, the worst ones of the
-# 1-10 sweep (calm: largest eydot 8, 10, 2 and ex 5, 7; waves: largest ex 8, eydot 10);
+# shared machine), so the test takes five calm and two wave seeds among the worst of the
+# 1-10 sweep (calm: eydot 8, 10, 2 and ex 5, 7; waves: largest ex 8, largest eydot 10);
 # the sweep over seeds 1-10 of both is bench/bench_run.py --seeds 10 (README table)
 CALM_SEEDS = (2, 5, 7, 8, 10)
 WAVES_SEEDS = (8, 10)
