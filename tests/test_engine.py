@@ -285,3 +285,21 @@ def test_a_crashing_engine_leaves_zero_thrust_and_a_disarmed_link():
         run_lockstep(eng, link, 1.0)
     assert not sim.armed
     np.testing.assert_array_equal(sim.tau_command, np.zeros(4))
+
+
+def test_setpoint_step_gives_no_derivative_kick():
+    """x_d 2.5 -> 2.7 m while servoing: u_d steps by -0.7 * 0.2 = -0.14 m/s. The analytic
+    u_d_dot has no impulse, so X moves by ~(Xu + ku) * 0.14 + 0.2 ~ 5 N; a differenced
+    u_d would add M * 0.14 / 0.02 s = 364 N and saturate at 40 N."""
+    sim, link, eng = make()
+    eng.command({"op": "arm"})
+    run_lockstep(eng, link, 40.0)
+    assert eng.mode == "SERVOING" and abs(eng.errors["e_x"]) < 0.05
+    x_before = float(eng.tau[0])
+    assert eng.command({"op": "set", "key": "x_d", "value": 2.7})["ok"]
+    run_lockstep(eng, link, 0.02)
+    jump = float(eng.tau[0]) - x_before
+    assert -10.0 < jump < -2.0      # backs off, by a few newtons
+    assert not eng.saturated[0]
+    run_lockstep(eng, link, 30.0)
+    assert abs(eng.estimate.x - 2.7) < 0.02
