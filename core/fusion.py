@@ -10,7 +10,9 @@ Conventions (docs/ARCHITECTURE.md): ``x`` is the *distance* from the sonar to th
 with ``J1^k`` the k-th row of eq. 2, ``eta2 = (phi, theta, psi)`` (psi wall-relative) and
 ``v1`` the velocity of the *sonar point*: the DVL's body velocity at CO plus
 ``omega x r_s`` with ``omega = (0, 0, r)`` (roll and pitch rates are not measured; eq. 6
-treats them as bounded inputs), i.e. ``v1 = (u - l_y r, v + l_x r, w)``.
+treats them as bounded inputs), i.e. ``v1 = (u - l_y r, v + l_x r, w)``. The DVL sample is
+taken as the velocity of CO: a DVL mounted elsewhere must be moved to CO upstream
+(``v_CO = v_DVL - omega x r_DVL``).
 
 Timing: every control tick :meth:`WallEstimator.propagate` integrates from the previous
 tick with the trapezoidal rule on the latest sensor values and keeps a short history of
