@@ -39,6 +39,7 @@ from dataclasses import dataclass, field, fields, replace
 from typing import Any, Mapping
 
 import numpy as np
+from numba import njit
 
 LEVER_ARM_DEFAULT = (0.35, 0.0, 0.0)
 ACTUATED = (0, 1, 2, 5)  # rows/DOFs u, v, w, r of the 6-DOF model
@@ -282,32 +283,16 @@ class NominalModel:
     r_b: np.ndarray
     tau_max: np.ndarray
     params: dict
-    _M4: tuple = field(init=False, repr=False)
-    _Ms: tuple = field(init=False, repr=False)
-    _Dl4: tuple = field(init=False, repr=False)
-    _Dq4: tuple = field(init=False, repr=False)
-    _tmax: tuple = field(init=False, repr=False)
+    packed: np.ndarray = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
-        # plain-float copies of the actuated rows for the per-tick scalar path
         r = list(ACTUATED)
-        s = object.__setattr__
-        s(self, "_M4", tuple(tuple(float(v) for v in row) for row in self.M[np.ix_(r, r)]))
         Ms = 0.5 * (self.M + self.M.T)
-        s(self, "_Ms", tuple(tuple(float(v) for v in row) for row in Ms))
-        s(self, "_Dl4", tuple(float(self.Dl[i]) for i in r))
-        s(self, "_Dq4", tuple(float(self.Dq[i]) for i in r))
-        s(self, "_tmax", tuple(float(v) for v in self.tau_max))
-
-    def _G4(self, phi: float, theta: float) -> tuple[float, float, float, float]:
-        """Actuated rows (u, v, w, r) of :meth:`G`, as floats."""
-        W, B = self.W, self.B
-        xg, yg, zg = (float(a) for a in self.r_g)
-        xb, yb, zb = (float(a) for a in self.r_b)
-        sf, cf = math.sin(phi), math.cos(phi)
-        st, ct = math.sin(theta), math.cos(theta)
-        return ((W - B) * st, -(W - B) * ct * sf, -(W - B) * ct * cf,
-                -(xg * W - xb * B) * ct * sf - (yg * W - yb * B) * st)
+        # flat float vector for the compiled eq. 8: M actuated rows/cols (16), symmetrised M
+        # rows 0, 1 (12), Dl, Dq actuated (8), W, B, r_g, r_b (8), tau_max (4)
+        object.__setattr__(self, "packed", np.concatenate([
+            self.M[np.ix_(r, r)].ravel(), Ms[0], Ms[1], self.Dl[r], self.Dq[r],
+            [self.W, self.B], self.r_g, self.r_b, self.tau_max]).astype(float))
 
     @staticmethod
     def from_params(params: Mapping[str, Any] | None = None) -> "NominalModel":
@@ -410,27 +395,118 @@ class NominalModel:
 # the laws
 
 
-def _rot(phi: float, theta: float, psi: float) -> tuple:
-    """J1 (eq. 2) as nested tuples of floats (fast path for the per-tick laws)."""
-    cf, sf = math.cos(phi), math.sin(phi)
-    ct, st = math.cos(theta), math.sin(theta)
+@njit(cache=True)
+def _eq7(e_x, e_z, e_psi, phi, theta, psi, ydot_d, kx, kz, kpsi):
+    """Paper eq. 7, compiled: ``[u_d, v_d, w_d] = J1^T [-k_x e_x, ydot_d, -k_z e_z]``,
+    ``r_d = -2 k_psi (c theta / c phi) e_psi``. Returns (u_d, v_d, w_d, r_d)."""
+    cf, sf, ct, st = math.cos(phi), math.sin(phi), math.cos(theta), math.sin(theta)
     cp, sp = math.cos(psi), math.sin(psi)
-    return ((cp * ct, cp * st * sf - sp * cf, cp * cf * st + sp * sf),
-            (sp * ct, sf * st * sp + cp * cf, st * sp * cf - cp * sf),
-            (-st, ct * sf, ct * cf))
+    a, b, c = -kx * e_x, ydot_d, -kz * e_z
+    # J1^T [a, b, c] with J1 of eq. 2 (a rotation: J1^-1 = J1^T)
+    ud = cp * ct * a + sp * ct * b - st * c
+    vd = (cp * st * sf - sp * cf) * a + (sf * st * sp + cp * cf) * b + ct * sf * c
+    wd = (cp * cf * st + sp * sf) * a + (st * sp * cf - cp * sf) * b + ct * cf * c
+    rd = -2.0 * kpsi * (ct / cf) * e_psi
+    return ud, vd, wd, rd
 
 
-def _mul_t(J: tuple, a: float, b: float, c: float) -> tuple[float, float, float]:
-    """J^T [a, b, c]."""
-    return (J[0][0] * a + J[1][0] * b + J[2][0] * c,
-            J[0][1] * a + J[1][1] * b + J[2][1] * c,
-            J[0][2] * a + J[1][2] * b + J[2][2] * c)
+@njit(cache=True)
+def _eq7_rates(e_x, e_z, phi, theta, psi, ydot_d, us, vs, ws, r, kx, kz, kpsi):
+    """Time derivative of eq. 7 along the estimated motion, compiled (see
+    :func:`kinematic_control_rates`). Returns (u_d_dot, v_d_dot, w_d_dot, r_d_dot)."""
+    cf, sf, ct, st = math.cos(phi), math.sin(phi), math.cos(theta), math.sin(theta)
+    cp, sp = math.cos(psi), math.sin(psi)
+    J00, J01, J02 = cp * ct, cp * st * sf - sp * cf, cp * cf * st + sp * sf
+    J10, J11 = sp * ct, sf * st * sp + cp * cf
+    J20, J21, J22 = -st, ct * sf, ct * cf
+    a, b, c = -kx * e_x, ydot_d, -kz * e_z
+    ud = J00 * a + J10 * b + J20 * c
+    vd = J01 * a + J11 * b + J21 * c
+    # [X_I_dot, ., z_dot] = J1 v_sonar, then J1^T [-k_x X_I_dot, 0, -k_z z_dot]
+    a2 = -kx * (J00 * us + J01 * vs + J02 * ws)
+    c2 = -kz * (J20 * us + J21 * vs + J22 * ws)
+    # -omega x v1_d with omega = (0, 0, r): (r v_d, -r u_d, 0)
+    return (J00 * a2 + J20 * c2 + r * vd, J01 * a2 + J21 * c2 - r * ud,
+            J02 * a2 + J22 * c2, -2.0 * kpsi * r)
+
+
+@njit(cache=True)
+def _eq8(ud, vd, wd, rd, udd, vdd, wdd, rdd, n0, n1, n2, n3, n4, n5, phi, theta, psi,
+         e_x, e_z, e_psi, mp, ku, kv, kw, kr, lx):
+    """Paper eq. 8, compiled (see :func:`dynamic_control`); ``mp`` is
+    :attr:`NominalModel.packed`. Returns (X, Y, Z, N) before saturation."""
+    cf, sf, ct, st = math.cos(phi), math.sin(phi), math.cos(theta), math.sin(theta)
+    cp, sp = math.cos(psi), math.sin(psi)
+    # a = M11 v1 + M12 v2: rows 0 and 1 of the symmetrised M (mp[16:22], mp[22:28]) times nu
+    a0 = mp[16] * n0 + mp[17] * n1 + mp[18] * n2 + mp[19] * n3 + mp[20] * n4 + mp[21] * n5
+    a1 = mp[22] * n0 + mp[23] * n1 + mp[24] * n2 + mp[25] * n3 + mp[26] * n4 + mp[27] * n5
+    # C(nu) nu_d on the actuated rows (nu_d = (ud, vd, wd, 0, 0, rd)):
+    #   u, v, w: -S(a) (0, 0, rd) = (-a1 rd, a0 rd, 0); r: a1 ud - a0 vd
+    C0, C1, C2, C3 = -a1 * rd, a0 * rd, 0.0, a1 * ud - a0 * vd
+    W, B = mp[36], mp[37]
+    xg, yg, xb, yb = mp[38], mp[39], mp[41], mp[42]
+    G0 = (W - B) * st
+    G1 = -(W - B) * ct * sf
+    G2 = -(W - B) * ct * cf
+    G3 = -(xg * W - xb * B) * ct * sf - (yg * W - yb * B) * st
+    # J1^T [e_x, 0, e_z]: the position-error force at the sonar, plus its moment l F_y at CO
+    Fx = cp * ct * e_x - st * e_z
+    Fy = (cp * st * sf - sp * cf) * e_x + ct * sf * e_z
+    Fz = (cp * cf * st + sp * sf) * e_x + ct * cf * e_z
+    P3 = (cf / ct) * e_psi + lx * Fy
+    m = mp
+    X = (m[0] * udd + m[1] * vdd + m[2] * wdd + m[3] * rdd + C0
+         + (mp[28] + mp[32] * abs(n0)) * ud + G0 - ku * (n0 - ud) - Fx)
+    Y = (m[4] * udd + m[5] * vdd + m[6] * wdd + m[7] * rdd + C1
+         + (mp[29] + mp[33] * abs(n1)) * vd + G1 - kv * (n1 - vd) - Fy)
+    Z = (m[8] * udd + m[9] * vdd + m[10] * wdd + m[11] * rdd + C2
+         + (mp[30] + mp[34] * abs(n2)) * wd + G2 - kw * (n2 - wd) - Fz)
+    N = (m[12] * udd + m[13] * vdd + m[14] * wdd + m[15] * rdd + C3
+         + (mp[31] + mp[35] * abs(n5)) * rd + G3 - kr * (n5 - rd) - P3)
+    return X, Y, Z, N
+
+
+@njit(cache=True)
+def _follow(x, psi, z, phi, theta, u, v, w, r, p, mp, out):
+    """One WallFollower tick, compiled: eq. 7, its derivative, the CO transfer, eq. 8 and
+    saturation. ``p`` = (x_d, psi_d, z_d, ydot_d, kx, kz, kpsi, ku, kv, kw, kr, l); writes
+    ``out`` (24,): tau (4), tau_raw (4), saturated (4, 0/1), nu_d (4), nu_d_dot (4),
+    e_x (distance, operator sign), e_psi, e_z, e_ydot."""
+    x_d, psi_d, z_d, ydot_d = p[0], p[1], p[2], p[3]
+    kx, kz, kpsi, lx = p[4], p[5], p[6], p[11]
+    e_x = -(x - x_d)                      # {I} coordinate error (X_I = -x)
+    e_z = z - z_d
+    e_psi = (psi - psi_d + math.pi) % (2.0 * math.pi) - math.pi
+    uds, vds, wds, rd = _eq7(e_x, e_z, e_psi, phi, theta, psi, ydot_d, kx, kz, kpsi)
+    vs = v + lx * r                       # sonar-point sway (q dropped)
+    udd, vdds, wdd, rdd = _eq7_rates(e_x, e_z, phi, theta, psi, ydot_d, u, vs, w, r, kx, kz, kpsi)
+    vd, vdd = vds - lx * rd, vdds - lx * rdd   # to CO: v_d,CO = v_d,s - l r_d
+    t0, t1, t2, t3 = _eq8(uds, vd, wds, rd, udd, vdd, wdd, rdd, u, v, w, 0.0, 0.0, r,
+                          phi, theta, psi, e_x, e_z, e_psi, mp, p[7], p[8], p[9], p[10], lx)
+    raw = (t0, t1, t2, t3)
+    for i in range(4):
+        tm = mp[44 + i]
+        t = raw[i]
+        out[4 + i] = t
+        if t > tm:
+            out[i], out[8 + i] = tm, 1.0
+        elif t < -tm:
+            out[i], out[8 + i] = -tm, 1.0
+        else:
+            out[i], out[8 + i] = t, 0.0
+    out[12], out[13], out[14], out[15] = uds, vd, wds, rd
+    out[16], out[17], out[18], out[19] = udd, vdd, wdd, rdd
+    cf, sf, ct, st = math.cos(phi), math.sin(phi), math.cos(theta), math.sin(theta)
+    cp, sp = math.cos(psi), math.sin(psi)
+    ydot = sp * ct * u + (sf * st * sp + cp * cf) * vs + (st * sp * cf - cp * sf) * w
+    out[20], out[21], out[22], out[23] = x - x_d, e_psi, e_z, ydot - ydot_d
 
 
 def kinematic_control(e_x: float, e_z: float, e_psi: float, phi: float, theta: float, psi: float,
                       ydot_d: float, gains: Gains, J: tuple | None = None
                       ) -> tuple[tuple[float, float, float], float]:
-    """Desired velocities of the sonar point, paper eq. 7.
+    """Desired velocities of the sonar point, paper eq. 7 (computed by the compiled
+    :func:`_eq7`, which the per-tick path calls directly).
 
     ``[u_d, v_d, w_d]^T = J1^-1(eta2) [-k_x e_x, ydot_d, -k_z e_z]^T``,
     ``r_d = -2 k_psi (c theta / c phi) e_psi``.
@@ -446,8 +522,7 @@ def kinematic_control(e_x: float, e_z: float, e_psi: float, phi: float, theta: f
     ydot_d : float
         Desired along-wall velocity, m/s.
     gains : Gains
-    J : nested tuples or None
-        J1(eta2) if already computed (see :func:`_rot`).
+    J : ignored (kept for callers that pass a precomputed J1).
 
     Returns
     -------
@@ -456,18 +531,17 @@ def kinematic_control(e_x: float, e_z: float, e_psi: float, phi: float, theta: f
     r_d : float
         Desired yaw rate, rad/s.
     """
-    if J is None:
-        J = _rot(phi, theta, psi)  # J1 is a rotation: J1^-1 = J1^T
-    v1_d = _mul_t(J, -gains.kx * e_x, ydot_d, -gains.kz * e_z)
-    r_d = -2.0 * gains.kpsi * (math.cos(theta) / math.cos(phi)) * e_psi
-    return v1_d, r_d
+    ud, vd, wd, rd = _eq7(float(e_x), float(e_z), float(e_psi), float(phi), float(theta),
+                          float(psi), float(ydot_d), gains.kx, gains.kz, gains.kpsi)
+    return (ud, vd, wd), rd
 
 
 def kinematic_control_rates(e_x: float, e_z: float, phi: float, theta: float, psi: float,
                             ydot_d: float, v1_sonar, r: float,
                             gains: Gains, J: tuple | None = None
                             ) -> tuple[tuple[float, float, float], float]:
-    """Time derivative of eq. 7 along the estimated motion (analytic, no differencing).
+    """Time derivative of eq. 7 along the estimated motion (analytic, no differencing;
+    computed by the compiled :func:`_eq7_rates`).
 
     ``d/dt v1_d = -S(omega) v1_d + J1^T [-k_x X_I_dot, 0, -k_z z_dot]`` with
     ``[X_I_dot, ., z_dot] = J1 v1_sonar``, ``omega = (0, 0, r)``;
@@ -481,11 +555,12 @@ def kinematic_control_rates(e_x: float, e_z: float, phi: float, theta: float, ps
         rad.
     ydot_d : float
         m/s.
-    v1_sonar : array-like, shape (3,)
+    v1_sonar : sequence of 3 floats
         Estimated body velocity of the sonar point, m/s.
     r : float
         Estimated yaw rate, rad/s.
     gains : Gains
+    J : ignored.
 
     Returns
     -------
@@ -494,30 +569,26 @@ def kinematic_control_rates(e_x: float, e_z: float, phi: float, theta: float, ps
     r_d_dot : float
         rad/s^2.
     """
-    if J is None:
-        J = _rot(phi, theta, psi)
-    ud, vd, wd = _mul_t(J, -gains.kx * e_x, ydot_d, -gains.kz * e_z)
     us, vs, ws = (float(a) for a in v1_sonar)
-    Xdot = J[0][0] * us + J[0][1] * vs + J[0][2] * ws
-    zdot = J[2][0] * us + J[2][1] * vs + J[2][2] * ws
-    a, b, c = _mul_t(J, -gains.kx * Xdot, 0.0, -gains.kz * zdot)
-    # -omega x v1_d with omega = (0, 0, r): -(-r vd, r ud, 0) = (r vd, -r ud, 0)
-    return (a + r * vd, b - r * ud, c), -2.0 * gains.kpsi * r
+    a, b, c, rdd = _eq7_rates(float(e_x), float(e_z), float(phi), float(theta), float(psi),
+                              float(ydot_d), us, vs, ws, float(r), gains.kx, gains.kz, gains.kpsi)
+    return (a, b, c), rdd
 
 
 def dynamic_control(nu_d, nu_d_dot, nu, phi: float, theta: float, psi: float,
                     e_x: float, e_z: float, e_psi: float, model: "NominalModel", gains: Gains,
                     lever_arm: tuple[float, float, float] = LEVER_ARM_DEFAULT,
                     J: tuple | None = None) -> np.ndarray:
-    """Model-based force/torque law, paper eq. 8 (before saturation), at CO.
+    """Model-based force/torque law, paper eq. 8 (before saturation), at CO (computed by the
+    compiled :func:`_eq8`).
 
     ``[X, Y, Z, N] = M_bar nu_d_dot + (C_bar(nu) + D_bar(nu)) nu_d + G_bar(eta)
     - [k_u e_u, k_v e_v, k_w e_w, k_r e_r] - [J1^T [e_x, 0, e_z]; (c phi / c theta) e_psi]``
     where the bars are the u, v, w, r rows of the nominal model and ``nu_d``, ``nu_d_dot``
     have zero roll/pitch entries. The position-error force acts at the sonar point; moved to
-    CO it adds ``l F_y`` to N (module docstring). Written out in scalars for speed; equal to
-    the matrix form with :meth:`NominalModel.C`, :meth:`NominalModel.D`, :meth:`NominalModel.G`
-    (tested).
+    CO it adds ``l F_y`` to N (module docstring). Written out in scalars; equal to the matrix
+    form with :meth:`NominalModel.C`, :meth:`NominalModel.D`, :meth:`NominalModel.G`
+    (:func:`dynamic_control_matrix`, tested).
 
     Parameters
     ----------
@@ -532,43 +603,20 @@ def dynamic_control(nu_d, nu_d_dot, nu, phi: float, theta: float, psi: float,
     model : NominalModel
     gains : Gains
     lever_arm : (3,) sonar position from CO, m.
-    J : nested tuples or None
-        J1(eta2) if already computed.
+    J : ignored.
 
     Returns
     -------
     tau : ndarray, shape (4,)
         X, Y, Z (N), N (N m), unsaturated.
     """
-    ud, vd, wd, rd = nu_d
-    M4 = model._M4
-    dd = nu_d_dot
-    n6 = nu
-    Ms0, Ms1 = model._Ms[0], model._Ms[1]
-    # a = M11 v1 + M12 v2 (top three rows of the symmetrised M times nu)
-    a0 = (Ms0[0] * n6[0] + Ms0[1] * n6[1] + Ms0[2] * n6[2] + Ms0[3] * n6[3] + Ms0[4] * n6[4]
-          + Ms0[5] * n6[5])
-    a1 = (Ms1[0] * n6[0] + Ms1[1] * n6[1] + Ms1[2] * n6[2] + Ms1[3] * n6[3] + Ms1[4] * n6[4]
-          + Ms1[5] * n6[5])
-    # C(nu) nu_d, actuated rows, nu_d = (ud, vd, wd, 0, 0, rd):
-    #   rows u, v, w: -S(a) (0, 0, rd) = (-a1 rd, a0 rd, 0);  row r: a1 ud - a0 vd
-    Cn = (-a1 * rd, a0 * rd, 0.0, a1 * ud - a0 * vd)
-    Dl, Dq = model._Dl4, model._Dq4
-    n4 = (n6[0], n6[1], n6[2], n6[5])
-    nd = (ud, vd, wd, rd)
-    G = model._G4(phi, theta)
-    k = (gains.ku, gains.kv, gains.kw, gains.kr)
-    if J is None:
-        J = _rot(phi, theta, psi)
-    Fx, Fy, Fz = _mul_t(J, e_x, 0.0, e_z)
-    pos = (Fx, Fy, Fz, (math.cos(phi) / math.cos(theta)) * e_psi + float(lever_arm[0]) * Fy)
-    out = [0.0, 0.0, 0.0, 0.0]
-    for i in range(4):
-        Mi = M4[i]
-        out[i] = (Mi[0] * dd[0] + Mi[1] * dd[1] + Mi[2] * dd[2] + Mi[3] * dd[3]
-                  + Cn[i] + (Dl[i] + Dq[i] * abs(n4[i])) * nd[i] + G[i]
-                  - k[i] * (n4[i] - nd[i]) - pos[i])
-    return np.array(out)
+    ud, vd, wd, rd = (float(a) for a in nu_d)
+    udd, vdd, wdd, rdd = (float(a) for a in nu_d_dot)
+    n = [float(a) for a in nu]
+    return np.array(_eq8(ud, vd, wd, rd, udd, vdd, wdd, rdd, n[0], n[1], n[2], n[3], n[4], n[5],
+                         float(phi), float(theta), float(psi), float(e_x), float(e_z),
+                         float(e_psi), model.packed, gains.ku, gains.kv, gains.kw, gains.kr,
+                         float(lever_arm[0])))
 
 
 def dynamic_control_matrix(nu_d, nu_d_dot, nu, phi: float, theta: float, psi: float,
@@ -631,7 +679,7 @@ class ControlOutput:
 
 
 class WallFollower:
-    """Eq. 7 then eq. 8 then saturation, once per control tick.
+    """Eq. 7 then eq. 8 then saturation, once per control tick (compiled path :func:`_follow`).
 
     Parameters
     ----------
@@ -639,15 +687,55 @@ class WallFollower:
     gains : Gains
     setpoint : Setpoint
     lever_arm : (3,) sonar position from CO, m (only the x component is used).
+
+    ``setpoint``, ``gains`` and ``model`` may be reassigned at any time (the engine does so on
+    operator commands); the packed parameter vector follows.
     """
 
     def __init__(self, model: NominalModel, gains: Gains | None = None,
                  setpoint: Setpoint | None = None,
                  lever_arm: tuple[float, float, float] = LEVER_ARM_DEFAULT) -> None:
-        self.model = model
-        self.gains = gains or Gains()
-        self.setpoint = setpoint or Setpoint()
         self.lever_arm = tuple(float(a) for a in lever_arm)
+        self._model = model
+        self._gains = gains or Gains()
+        self._setpoint = setpoint or Setpoint()
+        self._out = np.zeros(24)
+        self._pack()
+
+    def _pack(self) -> None:
+        sp, g = self._setpoint, self._gains
+        self._p = np.array([sp.x_d, sp.psi_d, sp.z_d, sp.ydot_d, g.kx, g.kz, g.kpsi, g.ku, g.kv,
+                            g.kw, g.kr, self.lever_arm[0]], dtype=float)
+
+    @property
+    def setpoint(self) -> Setpoint:
+        return self._setpoint
+
+    @setpoint.setter
+    def setpoint(self, sp: Setpoint) -> None:
+        if not isinstance(sp, Setpoint):
+            raise ValueError(f"setpoint: expected a Setpoint, got {type(sp).__name__}")
+        self._setpoint = sp
+        self._pack()
+
+    @property
+    def gains(self) -> Gains:
+        return self._gains
+
+    @gains.setter
+    def gains(self, g: Gains) -> None:
+        if not isinstance(g, Gains):
+            raise ValueError(f"gains: expected a Gains, got {type(g).__name__}")
+        self._gains = g
+        self._pack()
+
+    @property
+    def model(self) -> NominalModel:
+        return self._model
+
+    @model.setter
+    def model(self, m: NominalModel) -> None:
+        self._model = m
 
     def step(self, x: float, psi: float, z: float, phi: float, theta: float,
              u: float, v: float, w: float, r: float) -> ControlOutput:
@@ -661,29 +749,9 @@ class WallFollower:
         phi, theta : float  rad
         u, v, w, r : float  body velocity at CO (m/s) and yaw rate (rad/s)
         """
-        sp, g = self.setpoint, self.gains
-        lx = self.lever_arm[0]
-        e_x = -(x - sp.x_d)           # {I} coordinate error (X_I = -x)
-        e_z = z - sp.z_d
-        e_psi = wrap(psi - sp.psi_d)
-        J = _rot(phi, theta, psi)
-        v1_d_s, r_d = kinematic_control(e_x, e_z, e_psi, phi, theta, psi, sp.ydot_d, g, J)
-        v1_s = (u, v + lx * r, w)        # sonar-point velocity (q dropped)
-        v1_dd_s, r_dd = kinematic_control_rates(e_x, e_z, phi, theta, psi, sp.ydot_d, v1_s, r, g, J)
-        nu_d = (v1_d_s[0], v1_d_s[1] - lx * r_d, v1_d_s[2], r_d)
-        nu_d_dot = (v1_dd_s[0], v1_dd_s[1] - lx * r_dd, v1_dd_s[2], r_dd)
-        tau_raw = dynamic_control(nu_d, nu_d_dot, (u, v, w, 0.0, 0.0, r), phi, theta, psi,
-                                  e_x, e_z, e_psi, self.model, g, self.lever_arm, J)
-        tm = self.model._tmax
-        tau = [0.0, 0.0, 0.0, 0.0]
-        sat = [False, False, False, False]
-        for i in range(4):
-            t_i = float(tau_raw[i])
-            if t_i > tm[i]:
-                t_i, sat[i] = tm[i], True
-            elif t_i < -tm[i]:
-                t_i, sat[i] = -tm[i], True
-            tau[i] = t_i
-        ydot = J[1][0] * v1_s[0] + J[1][1] * v1_s[1] + J[1][2] * v1_s[2]
-        return ControlOutput(np.array(tau), tau_raw, np.array(sat), nu_d, nu_d_dot,
-                             float(x - sp.x_d), e_psi, e_z, ydot - sp.ydot_d)
+        o = self._out
+        _follow(float(x), float(psi), float(z), float(phi), float(theta), float(u), float(v),
+                float(w), float(r), self._p, self._model.packed, o)
+        return ControlOutput(o[0:4].copy(), o[4:8].copy(), o[8:12] > 0.5,
+                             (o[12], o[13], o[14], o[15]), (o[16], o[17], o[18], o[19]),
+                             float(o[20]), float(o[21]), float(o[22]), float(o[23]))
