@@ -68,6 +68,7 @@ def watch_core(address: str, seconds: float) -> dict:
     if last is None:
         raise RuntimeError(f"no telemetry from {address}")
     return {"wall_p99_ms": last["server"]["wall_period_ms_p99"],
+            "start_p99_ms": last["server"]["start_period_ms_p99"],
             "wall_mean_ms": last["server"]["wall_period_ms_mean"],
             "loop_p99_ms": last["loop"]["period_ms_p99"],
             "compute_p99_ms": last["loop"]["compute_ms_p99"],
@@ -143,6 +144,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"  console CPU, % of one core, 160x50 tmux, 10 Hz telemetry: {cpu:.1f} %  (limit 30 %)")
     print(f"  core tick period p99, wall clock: alone {p99_b:.2f} ms, with console {p99_c:.2f} ms "
           f"(nominal {NOMINAL_MS:.0f} ms; ratio {p99_c / p99_b:.2f}; limit nominal + 2 ms)")
+    print(f"  core tick-start period p99 (scheduler alone): alone {med(base, 'start_p99_ms'):.2f} ms, "
+          f"with console {med(cons, 'start_p99_ms'):.2f} ms")
     print(f"  core engine loop p99 (link time): {med(cons, 'loop_p99_ms'):.2f} ms; "
           f"compute p99 {med(cons, 'compute_p99_ms'):.2f} ms")
     print(f"  core CPU: alone {med(base, 'core_cpu_pct'):.1f} %, with console {med(cons, 'core_cpu_pct'):.1f} %")

@@ -192,7 +192,11 @@ class CoreService:
         self._next_pub = -math.inf  # loop mode: next 10 Hz slot, time.monotonic()
         self._last_frame_id = 0
         self._last_wall: float | None = None
+        #: wall-clock interval between thrust commands (end of consecutive ticks), ms
         self.wall_period_ms: deque[float] = deque(maxlen=500)
+        #: wall-clock interval between tick starts (the scheduler's part alone), ms
+        self.start_period_ms: deque[float] = deque(maxlen=500)
+        self._last_start = 0.0
 
     def handle(self, cmd: dict) -> dict:
         """Engine command, with ``save_defaults`` defaulting to the core's defaults file."""
@@ -204,9 +208,12 @@ class CoreService:
     def on_tick(self, engine: Any) -> None:
         """Between ticks: answer commands, hand telemetry (10 Hz) and new frames over."""
         now = time.monotonic()
+        comp = engine.stats.compute
+        start = now - (comp[-1] if comp else 0.0)  # when this tick began
         if self._last_wall is not None:
             self.wall_period_ms.append((now - self._last_wall) * 1e3)
-        self._last_wall = now
+            self.start_period_ms.append((start - self._last_start) * 1e3)
+        self._last_wall, self._last_start = now, start
         self.server.serve_commands(self.handle)
         if now >= self._next_pub:  # on a fixed 10 Hz grid (re-based if the loop stalled)
             self._next_pub = max(self._next_pub + 1.0 / TELEMETRY_HZ, now - 0.5 / TELEMETRY_HZ)
@@ -218,13 +225,17 @@ class CoreService:
             self.publisher.put("F", (fid, frame, fix, engine._fix_dict(fix)))
 
     def snapshot(self) -> dict:
-        """Engine telemetry plus the core's wall-clock tick period (``server`` block)."""
+        """Engine telemetry plus the core's wall-clock periods (``server`` block): between
+        thrust commands (``wall_period_*``, includes the tick's compute jitter) and between
+        tick starts (``start_period_ms_p99``, the scheduler alone), over the last 500 ticks."""
         tel = self.engine.telemetry()
         if self.wall_period_ms:
             p = np.asarray(self.wall_period_ms)
+            q = np.asarray(self.start_period_ms)
             tel["server"] = {"wall_period_ms_mean": float(p.mean()),
                              "wall_period_ms_p99": float(np.percentile(p, 99)),
-                             "wall_period_ms_max": float(p.max()), "n": int(len(p))}
+                             "wall_period_ms_max": float(p.max()),
+                             "start_period_ms_p99": float(np.percentile(q, 99)), "n": int(len(p))}
         return tel
 
     def run(self, speed: float, stop: threading.Event, hold: bool = False) -> None:
