@@ -112,7 +112,6 @@ class _Stats:
 
     def __init__(self, n: int = 500) -> None:
         self.period = deque(maxlen=n)
-        self.wall_period = deque(maxlen=n)
         self.compute = deque(maxlen=n)
         self.overruns = 0
 
@@ -120,9 +119,7 @@ class _Stats:
         p = np.asarray(self.period) * 1e3 if self.period else np.zeros(1)
         c = np.asarray(self.compute) * 1e3 if self.compute else np.zeros(1)
         mean = float(p.mean())
-        w = np.asarray(self.wall_period) * 1e3 if self.wall_period else np.zeros(1)
         return {"rate_hz": (1e3 / mean) if mean > 0 else float(rate_hz),
-                "wall_period_ms_mean": float(w.mean()), "wall_period_ms_p99": float(np.percentile(w, 99)),
                 "period_ms_mean": mean, "period_ms_p99": float(np.percentile(p, 99)),
                 "period_ms_max": float(p.max()), "compute_ms_mean": float(c.mean()),
                 "compute_ms_p99": float(np.percentile(c, 99)), "compute_ms_max": float(c.max()),
@@ -170,7 +167,6 @@ class Engine:
         self.alerts: deque[dict] = deque(maxlen=50)
         self.stats = _Stats()
         self._last_tick_t: float | None = None
-        self._last_wall: float | None = None
         self.t = float(link.now())
         self.estimate: Estimate | None = None
         self.last_fix: WallFix | None = None
@@ -227,9 +223,6 @@ class Engine:
     def tick(self) -> np.ndarray:
         """One control period: poll, fuse, detect, control, send thrust. Returns tau (4,)."""
         c0 = time.perf_counter()
-        if self._last_wall is not None:
-            self.stats.wall_period.append(c0 - self._last_wall)
-        self._last_wall = c0
         try:
             t = float(self.link.now())
         except Exception:

@@ -251,9 +251,7 @@ def test_lockstep_runs_whole_periods_and_realtime_paces_sim_time():
     timer.join()
     assert n > 0
     assert sim.t == pytest.approx(1.0 + n * 0.02)  # one control period of sim time per tick
-    loop = eng.telemetry()["loop"]
-    assert loop["period_ms_mean"] == pytest.approx(20.0)   # link (sim) clock
-    assert loop["wall_period_ms_mean"] > 0.0                # wall clock between tick starts
+    assert eng.telemetry()["loop"]["period_ms_mean"] == pytest.approx(20.0)  # link (sim) clock
     with pytest.raises(ValueError, match="speed"):
         run_realtime(eng, link, speed=0.0, stop=stop)
 
