@@ -31,7 +31,7 @@ from textual.containers import Horizontal, Vertical, VerticalScroll
 from textual.widgets import Footer, Input, RichLog, Static
 
 from core.channel import ChannelError, CommandTimeout, CoreClient, read_authkey
-from core.control import GAIN_BOUNDS, SETPOINT_BOUNDS
+from core.control import GAIN_BOUNDS, SETPOINT_BOUNDS, Gains, Setpoint
 from console.screens import HelpScreen
 from console.widgets.bars import ThrustBars
 from console.widgets.panels import (PARAMS, EstimatePanel, LinksPanel, ModeBar, TextPanel,
@@ -44,28 +44,16 @@ POLL_S = 0.1
 
 
 def validate(key: str, text: str) -> float:
-    """Check an operator entry against the core's documented bounds (core.control).
+    """Check an operator entry with the core's own validation (core.control Gains/Setpoint).
 
-    Returns the value; raises ValueError with the reason (the same wording as the core's).
+    Returns the value; raises ValueError with the core's reason, so a value the console lets
+    through is one the core accepts, and a refused one is never sent.
     """
-    s = str(text).strip()
-    try:
-        v = float(s)
-    except ValueError:
-        raise ValueError(f"{key}: {s!r} is not a number") from None
-    if not math.isfinite(v):
-        raise ValueError(f"{key}: {s!r} is not a finite number")
     if key in GAIN_BOUNDS:
-        lo, hi = GAIN_BOUNDS[key]
-        if not (lo < v <= hi):
-            raise ValueError(f"{key}: {v:g} is out of bounds ({lo:g}, {hi:g}]")
-    elif key in SETPOINT_BOUNDS:
-        lo, hi, unit = SETPOINT_BOUNDS[key]
-        if not (lo <= v <= hi):
-            raise ValueError(f"{key}: {v:g} is out of bounds [{lo:g}, {hi:g}] {unit}")
-    else:
-        raise ValueError(f"{key}: unknown setpoint or gain")
-    return v
+        return float(getattr(Gains().replace(**{key: text}), key))
+    if key in SETPOINT_BOUNDS:
+        return float(Setpoint().with_key(key, text).as_dict()[key])
+    raise ValueError(f"{key}: unknown setpoint or gain")
 
 
 class _CommandThread(threading.Thread):
