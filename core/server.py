@@ -359,10 +359,13 @@ def main(argv: list[str] | None = None) -> int:
     if not (0 < args.speed <= 1000) or (args.link and args.speed != 1.0):
         return fail(f"--speed {args.speed}: must be in (0, 1000], and 1 on hardware")
     try:
-        parse_address(args.listen)
+        addr = parse_address(args.listen)
         key = read_authkey(args.authkey_file) if args.authkey_file else None
     except ChannelError as e:
         return fail(str(e))
+    if not addr.is_loopback and not key:  # before building anything
+        return fail(f"refusing to listen on {addr.host} (not loopback) without an authkey: "
+                    "pass --authkey-file")
     dfile = defaults_path(args.defaults)
     try:
         engine, link, is_sim = make_engine(args.scenario, args.link, args.seed, dfile)

@@ -203,3 +203,38 @@ def test_defaults_file_overrides_scenario_and_bad_key_changes_nothing(tmp_path):
     f.write_text("[gainz]\nkx = 1\n")
     with pytest.raises(ValueError, match="unknown table"):
         load_defaults(f)
+
+
+def test_core_cli_refuses_non_loopback_listen_without_key():
+    import subprocess
+    import sys
+    r = subprocess.run([sys.executable, "-m", "core.server", "--listen", f"tcp://0.0.0.0:{free_port_pair()}"],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2
+    assert "not loopback" in r.stderr and "--authkey-file" in r.stderr
+
+
+def test_real_core_on_0000_serves_only_the_keyholder(tmp_path):
+    from core.server import start_core_process
+    keyfile = tmp_path / "core.key"
+    keyfile.write_bytes(b"tether-secret-for-this-test-0123")
+    os.chmod(keyfile, 0o600)
+    port = free_port_pair()
+    proc, _ = start_core_process("paper-calm", address=f"tcp://0.0.0.0:{port}", arm=False,
+                                 log_path=tmp_path / "core.log",
+                                 extra=["--authkey-file", str(keyfile), "--defaults", str(tmp_path / "d.toml")])
+    good = CoreClient(f"tcp://127.0.0.1:{port}", authkey=read_authkey(keyfile))
+    bad = CoreClient(f"tcp://127.0.0.1:{port}")
+    try:
+        tel = _wait(good.poll_telemetry, 30)
+        assert tel is not None and tel["mode"] == "DISARMED" and tel["armed"] is False
+        assert good.command({"op": "set", "key": "kx", "value": 0.8}, timeout_s=3)["applied"] == 0.8
+        assert bad.poll_telemetry() is None and bad.poll_frame() is None
+        with pytest.raises(CommandTimeout):
+            bad.command({"op": "arm"}, timeout_s=0.5)
+        assert _wait(lambda: (t := good.poll_telemetry()) and t["armed"] is False and t["gains"]["kx"] == 0.8, 5)
+    finally:
+        good.close()
+        bad.close()
+        proc.terminate()
+        proc.wait(10)
