@@ -226,7 +226,7 @@ def test_real_core_on_0000_serves_only_the_keyholder(tmp_path):
     good = CoreClient(f"tcp://127.0.0.1:{port}", authkey=read_authkey(keyfile))
     bad = CoreClient(f"tcp://127.0.0.1:{port}")
     try:
-        tel = _wait(good.poll_telemetry, 30)
+        tel = _wait(good.poll_telemetry, 120)  # the first core start may JIT-compile
         assert tel is not None and tel["mode"] == "DISARMED" and tel["armed"] is False
         assert good.command({"op": "set", "key": "kx", "value": 0.8}, timeout_s=3)["applied"] == 0.8
         assert bad.poll_telemetry() is None and bad.poll_frame() is None

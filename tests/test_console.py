@@ -48,7 +48,7 @@ def _stop(proc):
         proc.wait()
 
 
-def _telemetry(client, timeout=30.0):
+def _telemetry(client, timeout=120.0):  # first start may JIT-compile the simulator
     end = time.monotonic() + timeout
     tel = None
     while time.monotonic() < end:
@@ -247,12 +247,12 @@ async def test_core_lost_is_shown_and_a_restarted_core_is_picked_up(tmp_path):
     app = _app(address)
     try:
         async with app.run_test(size=SIZE) as pilot:
-            assert await _until(pilot, lambda: app.core_state == "ok", 30)
+            assert await _until(pilot, lambda: app.core_state == "ok", 120)  # may JIT-compile
             await asyncio.get_running_loop().run_in_executor(None, _stop, proc)
             assert await _until(pilot, lambda: app.core_state == "lost", 5)
             assert "CORE LOST" in app.query_one(ModeBar).text.plain
             proc, _ = _start(tmp_path, address, "second")
-            assert await _until(pilot, lambda: app.core_state == "ok", 30)
+            assert await _until(pilot, lambda: app.core_state == "ok", 60)
             assert "CORE LOST" not in app.query_one(ModeBar).text.plain
             # commands reach the new core too
             await press(pilot, "d")
