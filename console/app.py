@@ -28,7 +28,7 @@ from rich.text import Text
 from textual.app import App, ComposeResult, SystemCommand
 from textual.binding import Binding
 from textual.containers import Horizontal, Vertical, VerticalScroll
-from textual.widgets import Footer, Input, RichLog, Static
+from textual.widgets import Footer, Input, RichLog
 
 from core.channel import ChannelError, CommandTimeout, CoreClient, read_authkey
 from core.control import GAIN_BOUNDS, SETPOINT_BOUNDS, Gains, Setpoint

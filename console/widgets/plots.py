@@ -23,7 +23,6 @@ TRACE_STYLES = (Style(color="rgb(255,200,0)"), Style(color="rgb(0,220,255)"),
                 Style(color="rgb(120,255,120)"), Style(color="rgb(255,120,255)"))
 AXIS_STYLE = Style(color="rgb(70,70,70)")
 MARK_STYLE = Style(color="rgb(255,60,60)")
-LABEL_STYLE = Style(color="white", bold=True)
 DIM = Style(color="rgb(150,150,150)")
 LABEL_W = 22
 

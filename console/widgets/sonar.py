@@ -97,7 +97,6 @@ class FanGeometry:
             closer = np.abs(self.bearings[left] - b) < np.abs(self.bearings[beam] - b)
             beam = np.where(closer, left, beam)
         inside = (k >= 0) & (k < n_bins) & (b >= self.b_lo) & (b <= self.b_hi)
-        self.inside = inside
         self.lut = np.where(inside, k * nb + beam, -1)
         self.flat = self.lut.ravel()
         self.mask = self.flat >= 0
