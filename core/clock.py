@@ -101,15 +101,19 @@ def run_realtime(engine: Any, link: Any, rate_hz: float | None = None, speed: fl
     t0 = time.monotonic()
     deadline = t0
     n = 0
+    if advance is not None and float(link.now()) <= float(engine.t):
+        advance(period)  # the engine has already ticked at this simulated time
     while not stop.is_set():
         if duration is not None and time.monotonic() - t0 >= duration:
             break
-        if advance is not None:
-            advance(period)
         _safe_tick(engine, link)
         n += 1
         if on_tick is not None:
             on_tick(engine)
+        if advance is not None:
+            # the simulated vehicle moves on by one period under the command just sent; done
+            # in the slack before the next deadline so its cost never delays actuation
+            advance(period)
         deadline += wall_period
         now = time.monotonic()
         if now > deadline + wall_period:

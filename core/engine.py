@@ -175,6 +175,8 @@ class Engine:
         self.fixes_accepted = 0
         self.fixes_rejected = 0
         self.tau = np.zeros(4)
+        #: time.monotonic() when the last thrust command went to the link (wall-clock timing)
+        self.sent_monotonic: float | None = None
         self.tau_raw = np.zeros(4)
         self.saturated = np.zeros(4, bool)
         self._sat_since: float | None = None
@@ -264,8 +266,6 @@ class Engine:
             elif typ is AutopilotState:
                 self._autopilot = s
         self._samples_tick = counts
-        for fr in frames:
-            self._process_frame(fr)
         est = self.fusion.propagate(t)
         self.estimate = est
         self._update_mode(t, est)
@@ -280,6 +280,13 @@ class Engine:
             self.link.send_tau(tau)
         except Exception as exc:
             self._link_error(f"send_tau failed: {exc}")
+        self.sent_monotonic = time.monotonic()
+        # Detection runs after the thrust command is out, so the slow, variable part of a
+        # frame tick never delays actuation. The fix is folded in at its capture time
+        # (fusion replays the ticks since), so the next tick's estimate is the same as if it
+        # had been applied before this tick's control, one period later.
+        for fr in frames:
+            self._process_frame(fr)
         self._saturation_alert(t)
         comp = time.perf_counter() - c0
         self.stats.compute.append(comp)
@@ -311,7 +318,12 @@ class Engine:
         if pred is not None:
             px, ppsi = float(pred[0]), float(pred[1])
             pred = (px, ppsi) if math.isfinite(px) and math.isfinite(ppsi) else None
-        fix = self.detector.detect(fr, pred)
+        try:
+            fix = self.detector.detect(fr, pred)
+        except ValueError as exc:  # malformed frame (shape, dtype, bearings): reject, go on
+            self.fixes_rejected += 1
+            self._alert("warn", f"sonar frame at {fr.t:.2f} s rejected: {exc}")
+            return
         applied = self.fusion.on_fix(fix) if fix.accepted else False
         self.last_fix = fix
         self.frame_id += 1

@@ -192,7 +192,7 @@ class CoreService:
         self._next_pub = -math.inf  # loop mode: next 10 Hz slot, time.monotonic()
         self._last_frame_id = 0
         self._last_wall: float | None = None
-        #: wall-clock interval between thrust commands (end of consecutive ticks), ms
+        #: wall-clock interval between consecutive thrust commands (engine.sent_monotonic), ms
         self.wall_period_ms: deque[float] = deque(maxlen=500)
         #: wall-clock interval between tick starts (the scheduler's part alone), ms
         self.start_period_ms: deque[float] = deque(maxlen=500)
@@ -210,6 +210,8 @@ class CoreService:
         now = time.monotonic()
         comp = engine.stats.compute
         start = now - (comp[-1] if comp else 0.0)  # when this tick began
+        sent = getattr(engine, "sent_monotonic", None)
+        now = sent if sent is not None else now  # when the thrust command went out
         if self._last_wall is not None:
             self.wall_period_ms.append((now - self._last_wall) * 1e3)
             self.start_period_ms.append((start - self._last_start) * 1e3)
@@ -384,6 +386,10 @@ def main(argv: list[str] | None = None) -> int:
         from core.clock import run_lockstep
         run_lockstep(engine, link, args.warmup)
     service = CoreService(engine, server, dfile)
+    # The publisher thread encodes telemetry and frames under the GIL; a short switch
+    # interval hands the GIL back to the loop thread within 0.5 ms of its deadline instead of
+    # the default 5 ms, which otherwise shows as control-period jitter.
+    sys.setswitchinterval(0.0005)
     stop = threading.Event()
     import signal
     for sig in (signal.SIGTERM, signal.SIGINT, signal.SIGHUP):

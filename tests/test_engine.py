@@ -250,7 +250,10 @@ def test_lockstep_runs_whole_periods_and_realtime_paces_sim_time():
     n = run_realtime(eng, link, speed=5.0, stop=stop)
     timer.join()
     assert n > 0
-    assert sim.t == pytest.approx(1.0 + n * 0.02)  # one control period of sim time per tick
+    # one control period of sim time per tick; the simulator has already moved on by one
+    # period under the last command (it advances in the slack after each tick)
+    assert eng.t == pytest.approx(1.0 + n * 0.02)
+    assert sim.t == pytest.approx(eng.t + 0.02)
     assert eng.telemetry()["loop"]["period_ms_mean"] == pytest.approx(20.0)  # link (sim) clock
     with pytest.raises(ValueError, match="speed"):
         run_realtime(eng, link, speed=0.0, stop=stop)
@@ -304,3 +307,32 @@ def test_setpoint_step_gives_no_derivative_kick():
     assert not eng.saturated[0]
     run_lockstep(eng, link, 30.0)
     assert abs(eng.estimate.x - 2.7) < 0.02
+
+
+class CorruptFrames:
+    """The real SimLink, with every sonar frame's bearings reversed (a corrupt bearing table)."""
+
+    def __init__(self, link):
+        self.link = link
+
+    def __getattr__(self, name):
+        return getattr(self.link, name)
+
+    def poll(self):
+        from dataclasses import replace
+        from core.messages import SonarFrame
+        return [replace(s, bearings=s.bearings[::-1].copy()) if isinstance(s, SonarFrame) else s
+                for s in self.link.poll()]
+
+
+def test_corrupt_sonar_frame_rejected_with_alert_and_loop_keeps_running():
+    sim, link, _ = make()
+    bad = CorruptFrames(link)
+    eng = Engine(bad, build(load_scenario("paper-calm"), 1)[2])
+    eng.command({"op": "arm"})
+    run_lockstep(eng, bad, 2.0)
+    tel = eng.telemetry()
+    assert tel["fixes_accepted"] == 0 and tel["fixes_rejected"] == 4  # frames at 0, 0.5, 1, 1.5 s
+    assert any("sonar frame" in a["text"] and "rejected" in a["text"] for a in tel["alerts"])
+    assert tel["mode"] == "SEARCHING"  # armed, no credible wall: still looking, loop alive
+    assert eng.t == pytest.approx(2.0)
