@@ -14,12 +14,9 @@ from sim.scenario import load_scenario
 # paper §III steady-state bounds: x (m), psi (deg), z (m), along-wall speed (m/s, 1 s averages)
 CALM = {"ex_max_m": 0.05, "epsi_max_deg": 5.0, "ez_max_m": 0.03, "eydot_max_mps": 0.005}
 WAVES = {"ex_max_m": 0.08, "epsi_max_deg": 10.0, "ez_max_m": 0.05, "eydot_max_mps": 0.02}
-# each 120 s run costs 2-3.5 s of CPU here (several times that in wall time on the loaded
-# shared machine), so the test takes five calm and two wave seeds among the worst of the
-# 1-10 sweep (calm: eydot 8, 10, 2 and ex 5, 7; waves: largest ex 8, largest eydot 10);
-# the sweep over seeds 1-10 of both is bench/bench_run.py --seeds 10 (README table)
-CALM_SEEDS = (2, 5, 7, 8, 10)
-WAVES_SEEDS = (8, 10)
+# the acceptance: seeds 1 to 10 of each scenario (a 120 s run costs about 2 s of CPU)
+CALM_SEEDS = tuple(range(1, 11))
+WAVES_SEEDS = tuple(range(1, 11))
 
 
 def _check(summary: dict, bounds: dict) -> None:
