@@ -67,8 +67,12 @@ def _moving_average(a: np.ndarray, n: int) -> np.ndarray:
 
 
 def run_scenario(scenario: Any, seed: int | None = None, duration: float | None = None,
-                 record: str | None = None, keep_series: bool = True) -> dict:
+                 record: str | None = None, keep_series: bool = True,
+                 defaults_file: str | None = None) -> dict:
     """Run one scenario in lockstep and score it.
+
+    ``defaults_file``: an operator defaults file (:mod:`core.defaults`) whose setpoint, gains
+    and detector values override the scenario's; the summary names it (``defaults_file``).
 
     Returns
     -------
@@ -89,6 +93,9 @@ def run_scenario(scenario: Any, seed: int | None = None, duration: float | None 
     # a --duration shorter than the scenario's settle time scores the second half of the run
     settle = sc.settle_s if sc.settle_s < dur else 0.5 * dur
     simulator, link, cfg = build(sc, seed)
+    if defaults_file is not None:
+        from core.defaults import apply_defaults, load_defaults
+        cfg = apply_defaults(cfg, load_defaults(defaults_file), f"defaults file {defaults_file}")
     wall = scenario_wall()
 
     def truth() -> dict:
@@ -156,6 +163,7 @@ def run_scenario(scenario: Any, seed: int | None = None, duration: float | None 
 
     summary = {
         "scenario": sc.name, "seed": seed, "duration_s": dur, "settle_s": settle,
+        "defaults_file": defaults_file,
         "ex_max_m": mx(ex, m), "epsi_max_deg": mx(epsi, m), "ez_max_m": mx(ez, m),
         "eydot_max_mps": mx(eyd_avg, m_avg),
         "ex_rms_m": rms(ex, m), "epsi_rms_deg": rms(epsi, m), "ez_rms_m": rms(ez, m),
@@ -212,6 +220,8 @@ def format_summary(s: dict) -> str:
         f"  wall time {s['wall_time_s']:.2f} s = {s['realtime_factor']:.0f}x real time "
         f"(CPU {s['cpu_time_s']:.2f} s = {s['realtime_factor_cpu']:.0f}x)",
     ]
+    if s.get("defaults_file"):
+        lines.insert(1, f"  operator defaults applied from {s['defaults_file']}")
     return "\n".join(lines)
 
 
@@ -230,13 +240,26 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", metavar="PATH|-", default=None, help="write the metrics as JSON ('-' = stdout)")
     ap.add_argument("--csv", metavar="PATH", default=None, help="write the time series as CSV")
     ap.add_argument("--record", metavar="PATH", default=None, help="record everything to a JSON-lines log")
+    ap.add_argument("--defaults", metavar="FILE", default=None,
+                    help="operator defaults file saved by the console (default: $SONARSERVO_DEFAULTS, "
+                         "else ~/.config/sonarservo/defaults.toml, when it exists)")
+    ap.add_argument("--no-defaults", action="store_true", help="ignore any saved operator defaults")
     args = ap.parse_args(argv)
+    from core.defaults import defaults_path
+    dfile = None
+    if not args.no_defaults:
+        p = defaults_path(args.defaults)
+        if args.defaults and not p.is_file():
+            print(f"sonarservo run: --defaults: no file {str(p)!r}", file=sys.stderr)
+            return 2
+        dfile = str(p) if p.is_file() else None
     from sim.scenario import ScenarioError, load_scenario
     try:
         sc = load_scenario(args.scenario)
         if args.seed is not None and args.seed < 0:
             raise ValueError(f"--seed: {args.seed} must be >= 0")
-        res = run_scenario(sc, args.seed, args.duration, args.record, keep_series=args.csv is not None)
+        res = run_scenario(sc, args.seed, args.duration, args.record, keep_series=args.csv is not None,
+                           defaults_file=dfile)
         if args.csv:
             write_csv(args.csv, res["series"], res["modes"])
     except (ScenarioError, ValueError) as exc:

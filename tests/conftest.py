@@ -16,3 +16,16 @@ def shared() -> Path:
     if not SHARED.is_dir():
         pytest.fail(f"shared/ reference folder not found at {SHARED} (set SONARSERVO_SHARED)")
     return SHARED
+
+
+@pytest.fixture(autouse=True, scope="session")
+def _no_operator_defaults(tmp_path_factory):
+    """Tests never pick up an operator's saved defaults from ~/.config (core.defaults)."""
+    path = tmp_path_factory.mktemp("defaults") / "none.toml"
+    old = os.environ.get("SONARSERVO_DEFAULTS")
+    os.environ["SONARSERVO_DEFAULTS"] = str(path)
+    yield
+    if old is None:
+        os.environ.pop("SONARSERVO_DEFAULTS", None)
+    else:
+        os.environ["SONARSERVO_DEFAULTS"] = old

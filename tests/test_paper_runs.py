@@ -102,3 +102,25 @@ def test_schedule_changes_the_setpoint_through_the_engine_at_its_time(tmp_path):
     cmds = [r for r in read_log(rec) if r["kind"] == "command"]
     assert cmds[1]["t"] == pytest.approx(2.0)
     assert cmds[1]["ack"] == {"ok": True, "op": "set", "applied": {"x_d": 3.0, "kx": 0.9}}
+
+
+def test_run_applies_the_defaults_the_console_saved(tmp_path, capsys):
+    """'save as defaults' in the console writes a file that `sonarservo run` then loads."""
+    from core.engine import Engine
+    from sim.scenario import build
+    _, link, cfg = build(load_scenario("paper-calm"), 1)
+    eng = Engine(link, cfg)
+    saved = tmp_path / "defaults.toml"
+    assert eng.command({"op": "set", "key": "x_d", "value": 3.0})["ok"]
+    assert eng.command({"op": "set", "key": "kx", "value": 0.9})["ok"]
+    assert eng.command({"op": "save_defaults", "path": str(saved)})["ok"]
+    js = tmp_path / "m.json"
+    assert main(["paper-calm", "--duration", "30", "--defaults", str(saved), "--json", str(js)]) == 0
+    assert f"operator defaults applied from {saved}" in capsys.readouterr().out
+    rows_summary = json.loads(js.read_text())
+    assert rows_summary["defaults_file"] == str(saved)
+    # the vehicle settles at the saved 3.0 m, not the scenario's 2.5 m (truth within 6 cm)
+    res = run_scenario(load_scenario("paper-calm"), 1, duration=30.0, defaults_file=str(saved))
+    assert abs(res["series"][-1, 1] - 3.0) < 0.06
+    assert main(["paper-calm", "--defaults", str(tmp_path / "missing.toml")]) == 2
+    assert "no file" in capsys.readouterr().err
