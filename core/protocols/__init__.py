@@ -10,7 +10,8 @@ drivers and the virtual vehicle rely on:
 - ``<Fmt>Stream``: an incremental parser, ``feed(data) -> list[record]``, tolerant of bytes
   split at any point and of garbage between frames, counting ``errors`` (frames that failed a
   checksum or format check), ``skipped_bytes`` (bytes discarded while resynchronising) and
-  keeping ``last_error`` (text);
+  keeping ``last_error`` (text); this bookkeeping is :class:`core.protocols.stream.ByteStream`,
+  which every stream inherits;
 - ``decode_<x>(buf) -> record``, raising :class:`DecodeError` with a message that names the
   offset and what was expected and found;
 - ``encode_<x>(...) -> bytes`` for every record a simulated device must produce;

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 from core.messages import GyroSample
 from core.protocols import DecodeError
+from core.protocols.stream import ByteStream
 
 RECORD_BYTES = 21
 #: Command letter -> output mode it selects (Z zeroes, the mode is unchanged).
@@ -139,7 +140,7 @@ def decode_commands(data: bytes) -> list[str]:
     return out
 
 
-class Dsp3000Stream:
+class Dsp3000Stream(ByteStream):
     """Incremental parser: frames on CR LF, decodes 21-byte records.
 
     Bytes before the first CR LF (joining mid-record) are counted in ``skipped_bytes`` only;
@@ -148,13 +149,10 @@ class Dsp3000Stream:
     """
 
     def __init__(self, max_line: int = 256):
-        self._buf = bytearray()
+        super().__init__()
         self._synced = False
         self._max = max_line
-        self.errors = 0
-        self.skipped_bytes = 0
         self.records = 0
-        self.last_error = ""
 
     def feed(self, data: bytes) -> list[GyroRecord]:
         """Append ``data``; return the records completed by it, in order."""
@@ -177,16 +175,11 @@ class Dsp3000Stream:
                 out.append(decode_dsp3000(line))
                 self.records += 1
             except DecodeError as e:
-                self.errors += 1
-                self.skipped_bytes += len(line)
-                self.last_error = str(e)
+                self._error(str(e), len(line))
         del buf[:start]
         if len(buf) > self._max:  # no CR LF for far too long: not a DSP-3000 stream
-            self.errors += 1
-            self.last_error = f"DSP-3000: {len(buf)} bytes without CR LF"
             keep = 1 if buf[-1:] == b"\r" else 0
-            self.skipped_bytes += len(buf) - keep
-            del buf[:len(buf) - keep]
+            self._reject(f"DSP-3000: {len(buf)} bytes without CR LF", len(buf) - keep)
         return out
 
 

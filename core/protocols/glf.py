@@ -39,6 +39,7 @@ import numpy as np
 
 from core.messages import SonarFrame
 from core.protocols import DecodeError
+from core.protocols.stream import ByteStream
 
 EPOCH_1980 = datetime(1980, 1, 1)
 RECORD_HEADER = struct.Struct("<cBIdBHHH")  # 21 B
@@ -221,18 +222,15 @@ def decode_glf_record(buf: bytes | memoryview, offset: int = 0) -> tuple[GlfImag
                     state, float(aperture), tx, pflags, gain, chirp, stype, plat), length
 
 
-class GlfStream:
+class GlfStream(ByteStream):
     """Incremental parser over ``.dat`` bytes: records start with ``*``; a record that fails
     to decode counts in ``errors`` and the parser advances one byte to the next ``*``.
     Non-image records (status) are counted in ``ignored``."""
 
     def __init__(self, max_record: int = 16 * 1024 * 1024):
-        self._buf = bytearray()
+        super().__init__()
         self._max = max_record
-        self.errors = 0
-        self.skipped_bytes = 0
         self.ignored = 0
-        self.last_error = ""
 
     def feed(self, data: bytes) -> list[GlfImage]:
         self._buf += data
@@ -241,12 +239,10 @@ class GlfStream:
         while True:
             i = buf.find(b"*")
             if i < 0:
-                self.skipped_bytes += len(buf)
-                buf.clear()
+                self._skip(len(buf))
                 return out
             if i:
-                self.skipped_bytes += i
-                del buf[:i]
+                self._skip(i)
             if len(buf) < RECORD_HEADER.size:
                 return out
             _star, ver, length, t, rtype, _d, _n, _s = RECORD_HEADER.unpack_from(buf, 0)
@@ -264,17 +260,11 @@ class GlfStream:
             except DecodeError as e:
                 self._reject(str(e))
                 continue
-            del buf[:n]
+            self._consume(n)
             if img is None:
                 self.ignored += 1
             else:
                 out.append(img)
-
-    def _reject(self, msg: str) -> None:
-        self.errors += 1
-        self.last_error = msg
-        del self._buf[0]
-        self.skipped_bytes += 1
 
 
 def read_glf(path: str | Path) -> tuple[GlfConfig | None, list[GlfImage]]:

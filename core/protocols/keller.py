@@ -23,6 +23,7 @@ from dataclasses import dataclass
 
 from core.messages import DepthSample
 from core.protocols import DecodeError
+from core.protocols.stream import ByteStream
 
 F48_INIT = 0x30
 F73_READ_FLOAT = 0x49
@@ -236,7 +237,7 @@ def decode_response(buf: bytes | bytearray, request: bytes | None = None, echo: 
     return KellerReply(addr, func, value=value, stat=b[6])
 
 
-class KellerStream:
+class KellerStream(ByteStream):
     """Master-side incremental reply parser.
 
     Replies are self-delimiting by their function byte. With ``echo`` on, call
@@ -246,14 +247,11 @@ class KellerStream:
     """
 
     def __init__(self, echo: bool = False):
+        super().__init__()
         self.echo = echo
-        self._buf = bytearray()
         self._echoes: deque[bytes] = deque()
         self._echo_pos = 0  # bytes of the head request's echo already stripped
-        self.errors = 0
-        self.skipped_bytes = 0
         self.replies = 0
-        self.last_error = ""
 
     def expect(self, request: bytes) -> None:
         """Note a request as it is sent (only matters with echo on): its echo precedes the
@@ -261,21 +259,14 @@ class KellerStream:
         if self.echo:
             self._echoes.append(bytes(request))
 
-    def _reject(self, msg: str, n: int = 1) -> None:
-        self.errors += 1
-        self.last_error = msg
-        del self._buf[:n]
-        self.skipped_bytes += n
-
     def _strip_echo(self) -> bool:
         """Consume echo bytes of the head request; True when it is complete (or abandoned)."""
         head = self._echoes[0]
         buf = self._buf
         while self._echo_pos < len(head) and buf:
             if buf[0] != head[self._echo_pos]:
-                self.errors += 1
-                self.last_error = (f"Keller echo offset {self._echo_pos}: expected {head[self._echo_pos]:02X}, "
-                                   f"got {buf[0]:02X}")
+                self._error(f"Keller echo offset {self._echo_pos}: expected {head[self._echo_pos]:02X}, "
+                            f"got {buf[0]:02X}")
                 self._echo_pos = len(head)  # broken echo: parse what follows as the reply
                 break
             del buf[0]
@@ -366,7 +357,7 @@ def encode_exception(address: int, function: int, code: int) -> bytes:
     return encode_request(address, function | EXCEPTION_FLAG, bytes((code,)))
 
 
-class KellerRequestStream:
+class KellerRequestStream(ByteStream):
     """Slave-side incremental request parser (the simulated transmitter).
 
     Known functions have fixed lengths. For an unknown function byte the parser looks for
@@ -375,12 +366,6 @@ class KellerRequestStream:
     """
 
     _MAX = 9
-
-    def __init__(self):
-        self._buf = bytearray()
-        self.errors = 0
-        self.skipped_bytes = 0
-        self.last_error = ""
 
     def feed(self, data: bytes) -> list[KellerRequest]:
         self._buf += data
@@ -397,7 +382,7 @@ class KellerRequestStream:
                 if found is None:
                     if len(buf) < self._MAX:
                         break
-                    self._drop(f"Keller request offset 1: unknown function 0x{buf[1]:02X}, no valid frame")
+                    self._reject(f"Keller request offset 1: unknown function 0x{buf[1]:02X}, no valid frame")
                     continue
                 out.append(KellerRequest(buf[0], buf[1], None))
                 del buf[:found]
@@ -407,16 +392,10 @@ class KellerRequestStream:
             try:
                 out.append(decode_request(bytes(buf[:n])))
             except DecodeError as e:
-                self._drop(str(e))
+                self._reject(str(e))
                 continue
             del buf[:n]
         return out
-
-    def _drop(self, msg: str) -> None:
-        self.errors += 1
-        self.last_error = msg
-        del self._buf[0]
-        self.skipped_bytes += 1
 
 
 # --------------------------------------------------------------------------- conversion

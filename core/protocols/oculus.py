@@ -23,6 +23,7 @@ import numpy as np
 
 from core.messages import SonarFrame
 from core.protocols import DecodeError
+from core.protocols.stream import ByteStream
 
 OCULUS_ID = 0x4F53
 SYNC = b"\x53\x4f"
@@ -288,7 +289,7 @@ def decode_simple_ping(buf: bytes | bytearray | memoryview) -> OculusPing:
                       bearings, image, row_gain, hdg, pitch, roll)
 
 
-class OculusStream:
+class OculusStream(ByteStream):
     """Incremental parser of the Oculus TCP byte stream.
 
     Finds ``53 4F``, reads the 16-byte header, waits for ``payloadSize`` more bytes and
@@ -298,30 +299,10 @@ class OculusStream:
     """
 
     def __init__(self, max_payload: int = MAX_PAYLOAD):
-        self._buf = bytearray()
+        super().__init__()
         self._max = max_payload
-        self.errors = 0
-        self.skipped_bytes = 0
         self.ignored = 0
         self.messages = 0
-        self.last_error = ""
-        self._la_len = 0
-
-    def _look_ahead_due(self) -> bool:
-        """Throttle the false-sync look-ahead to when the buffer grew by 25 % (and at least
-        64 bytes) since the last one, so feeding one byte at a time stays linear."""
-        n = len(self._buf)
-        if n < self._la_len + max(64, self._la_len // 4):
-            return False
-        self._la_len = n
-        return True
-
-    def _reject(self, msg: str) -> None:
-        self._la_len = 0
-        self.errors += 1
-        self.last_error = msg
-        del self._buf[0]
-        self.skipped_bytes += 1
 
     def _later_message_complete(self, total: int) -> bool:
         """Is there a complete, decodable ping or fire message starting inside the ``total``
@@ -352,13 +333,10 @@ class OculusStream:
             i = buf.find(SYNC)
             if i < 0:
                 keep = 1 if buf[-1:] == SYNC[:1] else 0
-                self.skipped_bytes += len(buf) - keep
-                del buf[:len(buf) - keep]
+                self._skip(len(buf) - keep)
                 return out
             if i:
-                self.skipped_bytes += i
-                del buf[:i]
-                self._la_len = 0
+                self._skip(i)
             if len(buf) < HEADER_BYTES:
                 return out
             h = decode_header(buf)
@@ -382,8 +360,7 @@ class OculusStream:
             except DecodeError as e:
                 self._reject(str(e))
                 continue
-            del buf[:total]
-            self._la_len = 0
+            self._consume(total)
             if rec is None:
                 self.ignored += 1
             else:

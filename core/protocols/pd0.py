@@ -24,6 +24,7 @@ import numpy as np
 
 from core.messages import DvlSample
 from core.protocols import DecodeError
+from core.protocols.stream import ByteStream
 
 SYNC = b"\x7f\x7f"
 ID_FIXED = 0x0000
@@ -459,7 +460,7 @@ def iter_pd0(data: bytes) -> "list[Pd0Ensemble]":
 
 
 # --------------------------------------------------------------------------- stream
-class Pd0Stream:
+class Pd0Stream(ByteStream):
     """Incremental PD0 parser: find ``7F 7F``, read N, verify the checksum, on failure advance
     one byte. Bytes may arrive split at any point.
 
@@ -476,28 +477,8 @@ class Pd0Stream:
     """
 
     def __init__(self):
-        self._buf = bytearray()
-        self.errors = 0
-        self.skipped_bytes = 0
+        super().__init__()
         self.ensembles = 0
-        self.last_error = ""
-        self._la_len = 0
-
-    def _look_ahead_due(self) -> bool:
-        """Throttle the false-sync look-ahead to when the buffer grew by 25 % (and at least
-        64 bytes) since the last one, so feeding one byte at a time stays linear."""
-        n = len(self._buf)
-        if n < self._la_len + max(64, self._la_len // 4):
-            return False
-        self._la_len = n
-        return True
-
-    def _reject(self, msg: str) -> None:
-        self._la_len = 0
-        self.errors += 1
-        self.last_error = msg
-        del self._buf[0]
-        self.skipped_bytes += 1
 
     def _later_frame_complete(self, n: int) -> bool:
         """While waiting for the N + 2 bytes the candidate at 0 claims: is there a complete
@@ -527,14 +508,10 @@ class Pd0Stream:
             i = buf.find(SYNC)
             if i < 0:
                 keep = 1 if buf[-1:] == b"\x7f" else 0
-                drop = len(buf) - keep
-                self.skipped_bytes += drop
-                del buf[:drop]
+                self._skip(len(buf) - keep)
                 return out
             if i:
-                self.skipped_bytes += i
-                del buf[:i]
-                self._la_len = 0
+                self._skip(i)
             if len(buf) < 6:
                 return out
             k = buf[5]
@@ -556,8 +533,7 @@ class Pd0Stream:
             except DecodeError as e:
                 self._reject(str(e))
                 continue
-            del buf[: n + 2]
-            self._la_len = 0
+            self._consume(n + 2)
             self.ensembles += 1
             out.append(ens)
 

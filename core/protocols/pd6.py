@@ -23,6 +23,7 @@ import numpy as np
 
 from core.messages import DvlSample
 from core.protocols import DecodeError
+from core.protocols.stream import ByteStream
 from core.protocols.pd0 import _rotation_ned_from_body
 
 BAD = -32768
@@ -239,7 +240,7 @@ class _Accumulator:
         return Pd6Ensemble(**self.fields, extra=tuple(self.extra))
 
 
-class Pd6Stream:
+class Pd6Stream(ByteStream):
     """Incremental PD6 parser: lines on LF (CR optional), ensembles end at ``:BD`` or ``:HM``
     (a repeated tag also closes the ensemble, for products that omit ``:BD``).
 
@@ -248,14 +249,11 @@ class Pd6Stream:
     """
 
     def __init__(self, max_line: int = 512):
-        self._buf = bytearray()
+        super().__init__()
         self._acc = _Accumulator()
         self._synced = False
         self._max = max_line
-        self.errors = 0
-        self.skipped_bytes = 0
         self.ensembles = 0
-        self.last_error = ""
 
     def feed(self, data: bytes) -> list[Pd6Ensemble]:
         self._buf += data
@@ -278,9 +276,7 @@ class Pd6Stream:
             try:
                 tag, rec = decode_pd6_line(raw)
             except DecodeError as e:
-                self.errors += 1
-                self.skipped_bytes += len(raw)
-                self.last_error = str(e)
+                self._error(str(e), len(raw))
                 continue
             if self._acc.has(tag):
                 out.append(self._close())
@@ -289,10 +285,7 @@ class Pd6Stream:
                 out.append(self._close())
         del buf[:start]
         if len(buf) > self._max:
-            self.errors += 1
-            self.last_error = f"PD6: {len(buf)} bytes without a line end"
-            self.skipped_bytes += len(buf)
-            buf.clear()
+            self._reject(f"PD6: {len(buf)} bytes without a line end", len(buf))
         return out
 
     def _close(self) -> Pd6Ensemble:
