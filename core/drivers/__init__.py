@@ -6,7 +6,8 @@ the device's codec stream from :mod:`core.protocols`, and a :class:`HealthTracke
 Drivers never block the caller: ``drain()`` returns the samples decoded since the last call,
 ``health(now)`` a :class:`core.messages.LinkHealth`.
 
-This module holds only what every driver shares: the health bookkeeping.
+This module holds only what every driver shares: the health bookkeeping, and
+:class:`SampleBuffer` (the sample list, its lock, ``drain()`` and ``health_at()``).
 """
 from __future__ import annotations
 
@@ -116,3 +117,33 @@ class HealthTracker:
                 connected=self.connected,
                 detail=self.detail,
             )
+
+
+class SampleBuffer:
+    """Mixin for a driver whose threads decode samples for the caller to :meth:`drain`.
+
+    :meth:`_init_samples` makes ``health`` (a :class:`HealthTracker` named by the class's
+    ``name``), ``_lock`` (guarding ``_samples``; a driver may take it for its own codec state
+    too) and ``_samples``. Threads add with :meth:`_push`.
+    """
+
+    name = "device"
+
+    def _init_samples(self, stale_s: float) -> None:
+        self.health = HealthTracker(self.name, stale_s)
+        self._lock = threading.Lock()
+        self._samples: list = []
+
+    def _push(self, *samples) -> None:
+        """Queue samples for the next :meth:`drain` (thread safe)."""
+        with self._lock:
+            self._samples.extend(samples)
+
+    def drain(self) -> list:
+        """Samples decoded since the last call, oldest first."""
+        with self._lock:
+            out, self._samples = self._samples, []
+        return out
+
+    def health_at(self, now: float) -> LinkHealth:
+        return self.health.snapshot(now)

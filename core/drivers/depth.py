@@ -16,16 +16,15 @@ import queue
 import threading
 import time
 
-from core.drivers import HealthTracker
+from core.drivers import SampleBuffer
 from core.drivers.serial_port import SerialPort
-from core.messages import DepthSample
 from core.protocols import DecodeError
 from core.protocols.keller import (CH_P1, CH_TOB1, EXC_NOT_INITIALISED, F48_INIT, F73_READ_FLOAT,
                                    KellerReply, KellerStream, encode_f48_request, encode_f73_request,
                                    to_depth_sample)
 
 
-class KellerDepthDriver:
+class KellerDepthDriver(SampleBuffer):
     """Polling master for one Keller transmitter.
 
     Parameters
@@ -69,14 +68,12 @@ class KellerDepthDriver:
         self.period = 1.0 / poll_hz
         self.tob1_every = int(tob1_every)
         self.reply_timeout_s = float(reply_timeout_s)
-        self.health = HealthTracker(self.name, stale_s)
+        self._init_samples(stale_s)
         self.temperature_c = float("nan")
         self.initialised = False
         self.inits = 0
         self.timeouts = 0
         self.exceptions: dict[int, int] = {}
-        self._lock = threading.Lock()
-        self._samples: list[DepthSample] = []
         self._replies: queue.Queue[tuple[KellerReply, float]] = queue.Queue()
         self._stream = KellerStream(echo=self.echo)
         self._errors_seen = 0
@@ -161,8 +158,7 @@ class KellerDepthDriver:
         except DecodeError as e:
             self.health.add_errors(1, str(e))
             return
-        with self._lock:
-            self._samples.append(s)
+        self._push(s)
         self.health.mark(t)
         if self.tob1_every and n % self.tob1_every == 0:
             got = self._transact(encode_f73_request(self.address, CH_TOB1))
@@ -200,14 +196,6 @@ class KellerDepthDriver:
             self._stop.wait(max(0.0, next_t - now))
 
     # public ------------------------------------------------------------------------------
-    def drain(self) -> list[DepthSample]:
-        with self._lock:
-            out, self._samples = self._samples, []
-        return out
-
-    def health_at(self, now: float):
-        return self.health.snapshot(now)
-
     def close(self) -> None:
         self._stop.set()
         self._poller.join(1.0)

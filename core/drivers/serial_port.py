@@ -17,7 +17,7 @@ from collections.abc import Callable
 
 import serial
 
-from core.drivers import HealthTracker, LinkError
+from core.drivers import HealthTracker, LinkError, SampleBuffer
 
 
 class SerialPort:
@@ -129,7 +129,7 @@ class SerialPort:
         self._thread.join(1.0)
 
 
-class StreamingSerialDevice:
+class StreamingSerialDevice(SampleBuffer):
     """Base for devices that stream records on their own (DVL, gyro).
 
     Subclasses set ``self.stream`` (a codec stream with ``feed(bytes) -> list`` and an
@@ -143,9 +143,7 @@ class StreamingSerialDevice:
 
     def __init__(self, path: str, baud: int, stale_s: float, *, backoff_s: float = 0.05,
                  backoff_max_s: float = 1.0) -> None:
-        self.health = HealthTracker(self.name, stale_s)
-        self._lock = threading.Lock()
-        self._samples: list = []
+        self._init_samples(stale_s)
         self.stream = self._new_stream()
         self._errors_seen = 0
         self.records = 0
@@ -186,17 +184,7 @@ class StreamingSerialDevice:
             if getattr(s, "valid", True):
                 self.health.mark(t)
         if out:
-            with self._lock:
-                self._samples.extend(out)
-
-    def drain(self) -> list:
-        """Samples decoded since the last call, oldest first."""
-        with self._lock:
-            out, self._samples = self._samples, []
-        return out
-
-    def health_at(self, now: float):
-        return self.health.snapshot(now)
+            self._push(*out)
 
     def close(self) -> None:
         self.port.close()

@@ -16,8 +16,7 @@ import socket
 import threading
 import time
 
-from core.drivers import HealthTracker
-from core.messages import SonarFrame
+from core.drivers import SampleBuffer
 from core.protocols.oculus import OculusPing, OculusStream, encode_simple_fire, to_sonar_frame
 
 #: SimpleFire pingRate code by rate in Hz.
@@ -25,7 +24,7 @@ PING_RATE_CODE = {10.0: 0, 15.0: 1, 40.0: 2, 5.0: 3, 2.0: 4}
 FLAG_RANGE_IN_M, FLAG_SIMPLE_RETURN = 0x01, 0x08
 
 
-class OculusClient:
+class OculusClient(SampleBuffer):
     """TCP client for an Oculus M-series sonar.
 
     Parameters
@@ -60,11 +59,9 @@ class OculusClient:
         self.fire_every_s = fire_every_s
         self.backoff_s, self.backoff_max_s = backoff_s, backoff_max_s
         self.connect_timeout_s = connect_timeout_s
-        self.health = HealthTracker(self.name, stale_s)
+        self._init_samples(stale_s)
         self.connects = 0
         self.frames = 0
-        self._lock = threading.Lock()
-        self._samples: list[SonarFrame] = []
         self._sock: socket.socket | None = None
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="oculus", daemon=True)
@@ -94,8 +91,7 @@ class OculusClient:
             for m in msgs:
                 if isinstance(m, OculusPing):
                     fr = to_sonar_frame(m, t - self.latency_s)
-                    with self._lock:
-                        self._samples.append(fr)
+                    self._push(fr)
                     self.frames += 1
                     self.health.mark(t)
 
@@ -124,20 +120,12 @@ class OculusClient:
                 self._stop.wait(wait)
         self.health.set_connected(False, "closed")
 
-    def drain(self) -> list[SonarFrame]:
-        with self._lock:
-            out, self._samples = self._samples, []
-        return out
-
-    def health_at(self, now: float):
-        return self.health.snapshot(now)
-
     def close(self) -> None:
         self._stop.set()
         self._thread.join(1.5)
 
 
-class GlfSource:
+class GlfSource(SampleBuffer):
     """Replay a Gemini GLF log: frames are released at their recorded spacing, stamped with
     ``time.monotonic()`` at release (the log's capture time shifted to now).
 
@@ -158,11 +146,9 @@ class GlfSource:
             raise ValueError(f"sonar: {path} holds no image records")
         self.frames_in = [(img.time, glf_frame(img, img.time)) for img in images]
         self.loop = loop
-        self.health = HealthTracker(self.name, stale_s)
+        self._init_samples(stale_s)
         self.health.set_connected(True, f"replaying {path}")
         self.frames = 0
-        self._lock = threading.Lock()
-        self._samples: list[SonarFrame] = []
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="glf", daemon=True)
         self._thread.start()
@@ -177,21 +163,12 @@ class GlfSource:
                 if self._stop.wait(max(0.0, due - time.monotonic())):
                     return
                 t = time.monotonic()
-                with self._lock:
-                    self._samples.append(dataclasses.replace(fr, t=t, source="glf"))
+                self._push(dataclasses.replace(fr, t=t, source="glf"))
                 self.frames += 1
                 self.health.mark(t)
             if not self.loop:
                 self.health.set_connected(False, "end of log")
                 return
-
-    def drain(self) -> list[SonarFrame]:
-        with self._lock:
-            out, self._samples = self._samples, []
-        return out
-
-    def health_at(self, now: float):
-        return self.health.snapshot(now)
 
     def close(self) -> None:
         self._stop.set()
