@@ -206,6 +206,34 @@ class CoreService:
             self.publisher.join(timeout=1.0)
 
 
+def raise_priority(rt_priority: int) -> str:
+    """Give the control loop real-time scheduling where the system allows it.
+
+    Called from the loop's thread before the publisher thread starts, so both inherit it
+    (the publisher holds the GIL while encoding; leaving it at normal priority would invert
+    priorities). On a busy 2-core machine a normal-priority loop thread wakes up to several
+    ms late (bench/bench_console.py); SCHED_FIFO wakes it on time. Linux keeps 5 % of each
+    period for other tasks (sched_rt_runtime_us), and the loop sleeps ~75 % of every period.
+
+    Returns
+    -------
+    str
+        What was obtained: "SCHED_FIFO N", "nice -10" or "normal (...)".
+    """
+    if rt_priority <= 0:
+        return "normal"
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(rt_priority)))
+        return f"SCHED_FIFO {int(rt_priority)}"
+    except (AttributeError, OSError):
+        pass
+    try:
+        os.setpriority(os.PRIO_PROCESS, 0, -10)
+        return "nice -10"
+    except (AttributeError, OSError):
+        return "normal (no permission for a higher priority)"
+
+
 # --------------------------------------------------------------------------- embedded core
 def free_port_pair(host: str = "127.0.0.1") -> int:
     """A port P such that P and P+1 are both free on ``host`` now."""
@@ -274,6 +302,9 @@ def _parser() -> argparse.ArgumentParser:
                    help="first run S simulated seconds in lockstep (simulator only)")
     p.add_argument("--hold", action="store_true",
                    help="do not tick: serve the engine as it is (after --warmup): fixed screens")
+    p.add_argument("--rt-priority", type=int, default=20, metavar="N",
+                   help="run the control loop SCHED_FIFO at priority N where permitted (falls back "
+                        "to nice -10, then normal); 0 = normal scheduling (default 20)")
     p.add_argument("--exit-with-parent", action="store_true",
                    help="stop when the process that started this core dies (embedded cores)")
     return p
@@ -302,6 +333,8 @@ def main(argv: list[str] | None = None) -> int:
         return fail("give a SCENARIO or --link, not both")
     if args.link and (args.arm or args.warmup):
         return fail("--arm and --warmup are for the simulator; a hardware core starts disarmed")
+    if not (0 <= args.rt_priority <= 99):
+        return fail(f"--rt-priority {args.rt_priority}: must be 0 (normal) to 99")
     if not (0 < args.speed <= 1000) or (args.link and args.speed != 1.0):
         return fail(f"--speed {args.speed}: must be in (0, 1000], and 1 on hardware")
     try:
@@ -334,6 +367,7 @@ def main(argv: list[str] | None = None) -> int:
     # interval hands the GIL back to the loop thread within 0.5 ms of its deadline instead of
     # the default 5 ms, which otherwise shows as control-period jitter.
     sys.setswitchinterval(0.0005)
+    sched = raise_priority(args.rt_priority)
     stop = threading.Event()
     import signal
     for sig in (signal.SIGTERM, signal.SIGINT, signal.SIGHUP):
@@ -341,7 +375,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.exit_with_parent:
         _watch_parent(stop)
     print(f"sonarservo core: {'simulator ' + (args.scenario or 'paper-calm') if is_sim else 'link ' + args.link}"
-          f" listening on {server.address}{' (CURVE)' if key else ''}", flush=True)
+          f" listening on {server.address}{' (CURVE)' if key else ''}; loop scheduling {sched}",
+          flush=True)
     try:
         service.run(args.speed, stop, hold=args.hold)
     finally:
