@@ -41,6 +41,8 @@ from typing import Any, Mapping
 import numpy as np
 from numba import njit
 
+from core.fossen import J1, coriolis_matrix, damping_matrix, restoring_forces, rigid_body_mass
+
 LEVER_ARM_DEFAULT = (0.35, 0.0, 0.0)
 ACTUATED = (0, 1, 2, 5)  # rows/DOFs u, v, w, r of the 6-DOF model
 
@@ -202,24 +204,7 @@ class Setpoint:
 
 
 # --------------------------------------------------------------------------------------------
-# kinematics
-
-
-def skew(a: np.ndarray) -> np.ndarray:
-    """Cross-product matrix S(a), S(a) b = a x b, shape (3, 3)."""
-    return np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
-
-
-def J1(phi: float, theta: float, psi: float) -> np.ndarray:
-    """Body-to-{I} rotation J1(eta2), paper eq. 2 (ZYX Euler), shape (3, 3)."""
-    cf, sf = math.cos(phi), math.sin(phi)
-    ct, st = math.cos(theta), math.sin(theta)
-    cp, sp = math.cos(psi), math.sin(psi)
-    return np.array([
-        [cp * ct, cp * st * sf - sp * cf, cp * cf * st + sp * sf],
-        [sp * ct, sf * st * sp + cp * cf, st * sp * cf - cp * sf],
-        [-st, ct * sf, ct * cf],
-    ])
+# kinematics (J1, eq. 2, and the model blocks of eq. 8 are core.fossen's)
 
 
 def wrap(a: float) -> float:
@@ -315,13 +300,7 @@ class NominalModel:
         m = float(p["m"])
         rg = np.asarray(p["r_bg"], dtype=float)
         rb = np.asarray(p["r_bb"], dtype=float)
-        Ig = np.diag([p["Ix"], p["Iy"], p["Iz"]]).astype(float)
-        Sg = skew(rg)
-        M_rb = np.zeros((6, 6))
-        M_rb[:3, :3] = m * np.eye(3)
-        M_rb[:3, 3:] = -m * Sg
-        M_rb[3:, :3] = m * Sg
-        M_rb[3:, 3:] = Ig - m * Sg @ Sg
+        M_rb = rigid_body_mass(m, p["Ix"], p["Iy"], p["Iz"], rg)
         M_a = np.diag([p["Xud"], p["Yvd"], p["Zwd"], p["Kpd"], p["Mqd"], p["Nrd"]]).astype(float)
         W = m * float(p["g"])
         return NominalModel(
@@ -360,35 +339,15 @@ class NominalModel:
         Fossen 2021 Thm 3.2 rule on the symmetrised M: ``[[0, -S(M11 v1 + M12 v2)],
         [-S(M11 v1 + M12 v2), -S(M21 v1 + M22 v2)]]``; skew-symmetric.
         """
-        M = 0.5 * (self.M + self.M.T)
-        v1, v2 = nu[:3], nu[3:]
-        a = M[:3, :3] @ v1 + M[:3, 3:] @ v2
-        b = M[3:, :3] @ v1 + M[3:, 3:] @ v2
-        C = np.zeros((6, 6))
-        C[:3, 3:] = -skew(a)
-        C[3:, :3] = -skew(a)
-        C[3:, 3:] = -skew(b)
-        return C
+        return coriolis_matrix(self.M, nu)
 
     def D(self, nu: np.ndarray) -> np.ndarray:
         """Damping matrix diag(Dl + Dq |nu|), shape (6, 6)."""
-        return np.diag(self.Dl + self.Dq * np.abs(nu))
+        return damping_matrix(self.Dl, self.Dq, nu)
 
     def G(self, phi: float, theta: float) -> np.ndarray:
         """Restoring forces g(eta) (Fossen eq. 4.6), shape (6,)."""
-        W, B = self.W, self.B
-        xg, yg, zg = self.r_g
-        xb, yb, zb = self.r_b
-        sf, cf = math.sin(phi), math.cos(phi)
-        st, ct = math.sin(theta), math.cos(theta)
-        return np.array([
-            (W - B) * st,
-            -(W - B) * ct * sf,
-            -(W - B) * ct * cf,
-            -(yg * W - yb * B) * ct * cf + (zg * W - zb * B) * ct * sf,
-            (zg * W - zb * B) * st + (xg * W - xb * B) * ct * cf,
-            -(xg * W - xb * B) * ct * sf - (yg * W - yb * B) * st,
-        ])
+        return restoring_forces(self.W, self.B, self.r_g, self.r_b, phi, theta)
 
 
 # --------------------------------------------------------------------------------------------

@@ -19,7 +19,8 @@ Two implementations of the same model live here:
 * readable numpy helpers named after the book's blocks - :func:`mass_matrix`,
   :func:`coriolis_matrix` (Fossen's ``m2c``), :func:`damping`, :func:`restoring_forces`
   (``gvect``), :func:`J1`, :func:`J2`, :func:`rhs_numpy` - used by tests and the baseline
-  benchmark;
+  benchmark; the blocks are :mod:`core.fossen`'s (shared with the controller's nominal
+  model), applied here to the parameter dict;
 * the fast path: :func:`rhs_nb` and :func:`rk4_step_nb`, numba-compiled on plain float arrays
   (a packed parameter vector, see :class:`VehicleModel`), tested against the helpers.
 
@@ -43,6 +44,7 @@ from typing import Callable
 import numpy as np
 from numba import njit
 
+from core import fossen
 from sim.params import make_params
 from sim.waves import WaveComponents, wave_kinematics_moving_nb
 
@@ -91,43 +93,30 @@ WAVE_AT_BODY = "body"      # instantaneous position, derivative along the body p
 
 
 # --------------------------------------------------------------------------- readable blocks
-def S(a: np.ndarray) -> np.ndarray:
-    """Skew-symmetric cross-product matrix, S(a) b = a x b; a shape (3,), returns (3, 3)."""
-    return np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
+# The blocks themselves are core.fossen's (one implementation for the controller's nominal
+# model and the simulator); here they are applied to the simulator's parameter dict.
+#: Skew-symmetric cross-product matrix, S(a) b = a x b (:func:`core.fossen.skew`).
+S = fossen.skew
+#: Coriolis-centripetal matrix from a mass matrix, Fossen 2021 Thm 3.2 ``m2c``; applied to
+#: M_RB with nu and to M_A with nu_r (term C(nu) nu, eq. 5) (:func:`core.fossen.coriolis_matrix`).
+coriolis_matrix = fossen.coriolis_matrix
 
 
 def J1(eta2: np.ndarray) -> np.ndarray:
     """Rotation body -> NED, ZYX Euler (paper eq. 2). eta2 = (phi, theta, psi) rad; (3, 3)."""
     phi, th, psi = eta2
-    cf, sf, ct, st, cp, sp = math.cos(phi), math.sin(phi), math.cos(th), math.sin(th), math.cos(psi), math.sin(psi)
-    return np.array([
-        [cp * ct, cp * st * sf - sp * cf, cp * cf * st + sp * sf],
-        [sp * ct, sf * st * sp + cp * cf, st * sp * cf - cp * sf],
-        [-st, ct * sf, ct * cf],
-    ])
+    return fossen.J1(phi, th, psi)
 
 
 def J2(eta2: np.ndarray) -> np.ndarray:
     """Euler-angle rates from body rates (paper eq. 3); singular at theta = +-90 deg; (3, 3)."""
     phi, th, _ = eta2
-    cf, sf, ct, tt = math.cos(phi), math.sin(phi), math.cos(th), math.tan(th)
-    return np.array([[1.0, sf * tt, cf * tt], [0.0, cf, -sf], [0.0, sf / ct, cf / ct]])
+    return fossen.J2(phi, th)
 
 
 def rigid_body_mass(params: dict) -> np.ndarray:
-    """M_RB = H(r_g)^T diag(m, m, m, Ix, Iy, Iz) H(r_g) at CO (VEHICLE.md §3), shape (6, 6).
-
-    Equivalently [[m I3, -m S(r_g)], [m S(r_g), I_g - m S(r_g)^2]], inertia I_g about the CG.
-    """
-    m = params["m"]
-    rg = np.asarray(params["r_bg"], dtype=float)
-    Sg = S(rg)
-    M = np.zeros((6, 6))
-    M[:3, :3] = m * np.eye(3)
-    M[:3, 3:] = -m * Sg
-    M[3:, :3] = m * Sg
-    M[3:, 3:] = np.diag([params["Ix"], params["Iy"], params["Iz"]]) - m * Sg @ Sg
-    return M
+    """M_RB = H(r_g)^T diag(m, m, m, Ix, Iy, Iz) H(r_g) at CO (VEHICLE.md §3), shape (6, 6)."""
+    return fossen.rigid_body_mass(params["m"], params["Ix"], params["Iy"], params["Iz"], params["r_bg"])
 
 
 def added_mass(params: dict) -> np.ndarray:
@@ -140,38 +129,11 @@ def mass_matrix(params: dict) -> np.ndarray:
     return rigid_body_mass(params) + added_mass(params)
 
 
-def coriolis_matrix(M: np.ndarray, nu: np.ndarray) -> np.ndarray:
-    """Coriolis-centripetal matrix from a mass matrix, skew-symmetric (Fossen 2021 Thm 3.2, ``m2c``).
-
-    C = [[0, -S(M11 nu1 + M12 nu2)], [-S(M11 nu1 + M12 nu2), -S(M21 nu1 + M22 nu2)]] with M
-    symmetrised first. Applied to M_RB with nu and to M_A with nu_r (term C(nu) nu, eq. 5).
-
-    Parameters
-    ----------
-    M : ndarray, shape (6, 6)
-    nu : ndarray, shape (6,)
-        Body velocity, m/s and rad/s.
-
-    Returns
-    -------
-    ndarray, shape (6, 6)
-    """
-    Ms = 0.5 * (M + M.T)
-    n1, n2 = nu[:3], nu[3:]
-    a1 = Ms[:3, :3] @ n1 + Ms[:3, 3:] @ n2
-    a2 = Ms[3:, :3] @ n1 + Ms[3:, 3:] @ n2
-    C = np.zeros((6, 6))
-    C[:3, 3:] = -S(a1)
-    C[3:, :3] = -S(a1)
-    C[3:, 3:] = -S(a2)
-    return C
-
-
 def damping(params: dict, nu_r: np.ndarray) -> np.ndarray:
     """D(nu_r) = diag(D_lin + D_quad |nu_r|) of eq. 5, shape (6, 6); force i = D_ii nu_r,i."""
     dl = np.array([params[k] for k in ("Xu", "Yv", "Zw", "Kp", "Mq", "Nr")], dtype=float)
     dq = np.array([params[k] for k in ("Xuu", "Yvv", "Zww", "Kpp", "Mqq", "Nrr")], dtype=float)
-    return np.diag(dl + dq * np.abs(nu_r))
+    return fossen.damping_matrix(dl, dq, nu_r)
 
 
 def weight_buoyancy(params: dict) -> tuple[float, float]:
@@ -191,18 +153,7 @@ def restoring_forces(params: dict, eta: np.ndarray) -> np.ndarray:
         Pose; only phi, theta are used.
     """
     W, B = weight_buoyancy(params)
-    xg, yg, zg = params["r_bg"]
-    xb, yb, zb = params["r_bb"]
-    phi, th = eta[3], eta[4]
-    sf, cf, st, ct = math.sin(phi), math.cos(phi), math.sin(th), math.cos(th)
-    return np.array([
-        (W - B) * st,
-        -(W - B) * ct * sf,
-        -(W - B) * ct * cf,
-        -(yg * W - yb * B) * ct * cf + (zg * W - zb * B) * ct * sf,
-        (zg * W - zb * B) * st + (xg * W - xb * B) * ct * cf,
-        -(xg * W - xb * B) * ct * sf - (yg * W - yb * B) * st,
-    ])
+    return fossen.restoring_forces(W, B, params["r_bg"], params["r_bb"], eta[3], eta[4])
 
 
 def rhs_numpy(params: dict, eta: np.ndarray, nu: np.ndarray, tau: np.ndarray,

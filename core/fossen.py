@@ -1,0 +1,132 @@
+"""Fossen 6-DOF model blocks in readable numpy (paper eqs. 2, 3 and 5; Fossen 2021).
+
+One implementation shared by the controller's nominal model (:mod:`core.control`, the M, C,
+D, G bars of eq. 8 and J1 of eqs. 7-8) and the simulator's readable reference helpers
+(:mod:`sim.dynamics`, which wraps these around its parameter dict; the simulator may depend
+on the core, never the reverse). The compiled hot paths (``core.control._eq7``/``_eq8``,
+``sim.dynamics.rhs_nb``) inline the same formulas on scalars and are tested against these.
+
+Conventions: NED world, body x fwd / y stbd / z down, ZYX Euler angles
+``eta2 = (phi, theta, psi)`` in rad, origin CO (docs/ARCHITECTURE.md).
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+__all__ = ["skew", "J1", "J2", "rigid_body_mass", "coriolis_matrix", "damping_matrix",
+           "restoring_forces"]
+
+
+def skew(a: np.ndarray) -> np.ndarray:
+    """Skew-symmetric cross-product matrix S(a), S(a) b = a x b; a shape (3,), returns (3, 3)."""
+    return np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
+
+
+def J1(phi: float, theta: float, psi: float) -> np.ndarray:
+    """Rotation body -> NED (or {I}) J1(eta2), paper eq. 2 (ZYX Euler), shape (3, 3)."""
+    cf, sf = math.cos(phi), math.sin(phi)
+    ct, st = math.cos(theta), math.sin(theta)
+    cp, sp = math.cos(psi), math.sin(psi)
+    return np.array([
+        [cp * ct, cp * st * sf - sp * cf, cp * cf * st + sp * sf],
+        [sp * ct, sf * st * sp + cp * cf, st * sp * cf - cp * sf],
+        [-st, ct * sf, ct * cf],
+    ])
+
+
+def J2(phi: float, theta: float) -> np.ndarray:
+    """Euler-angle rates from body rates J2(eta2), paper eq. 3; singular at theta = +-90 deg;
+    shape (3, 3)."""
+    cf, sf, ct, tt = math.cos(phi), math.sin(phi), math.cos(theta), math.tan(theta)
+    return np.array([[1.0, sf * tt, cf * tt], [0.0, cf, -sf], [0.0, sf / ct, cf / ct]])
+
+
+def rigid_body_mass(m: float, Ix: float, Iy: float, Iz: float, r_g: np.ndarray) -> np.ndarray:
+    """M_RB = H(r_g)^T diag(m, m, m, Ix, Iy, Iz) H(r_g) at CO (VEHICLE.md §3), shape (6, 6).
+
+    Equivalently [[m I3, -m S(r_g)], [m S(r_g), I_g - m S(r_g)^2]], inertia I_g about the CG.
+
+    Parameters
+    ----------
+    m : float
+        Mass, kg.
+    Ix, Iy, Iz : float
+        Principal inertia about the CG, kg m^2.
+    r_g : ndarray, shape (3,)
+        CG from CO, m.
+    """
+    Sg = skew(np.asarray(r_g, dtype=float))
+    M = np.zeros((6, 6))
+    M[:3, :3] = m * np.eye(3)
+    M[:3, 3:] = -m * Sg
+    M[3:, :3] = m * Sg
+    M[3:, 3:] = np.diag([Ix, Iy, Iz]) - m * Sg @ Sg
+    return M
+
+
+def coriolis_matrix(M: np.ndarray, nu: np.ndarray) -> np.ndarray:
+    """Coriolis-centripetal matrix from a mass matrix, skew-symmetric (Fossen 2021 Thm 3.2, ``m2c``).
+
+    C = [[0, -S(M11 nu1 + M12 nu2)], [-S(M11 nu1 + M12 nu2), -S(M21 nu1 + M22 nu2)]] with M
+    symmetrised first (term C(nu) nu of eq. 5).
+
+    Parameters
+    ----------
+    M : ndarray, shape (6, 6)
+    nu : ndarray, shape (6,)
+        Body velocity, m/s and rad/s.
+
+    Returns
+    -------
+    ndarray, shape (6, 6)
+    """
+    Ms = 0.5 * (M + M.T)
+    n1, n2 = nu[:3], nu[3:]
+    a1 = Ms[:3, :3] @ n1 + Ms[:3, 3:] @ n2
+    a2 = Ms[3:, :3] @ n1 + Ms[3:, 3:] @ n2
+    C = np.zeros((6, 6))
+    C[:3, 3:] = -skew(a1)
+    C[3:, :3] = -skew(a1)
+    C[3:, 3:] = -skew(a2)
+    return C
+
+
+def damping_matrix(Dl: np.ndarray, Dq: np.ndarray, nu: np.ndarray) -> np.ndarray:
+    """D(nu) = diag(Dl + Dq |nu|) of eq. 5, shape (6, 6); force i = D_ii nu_i.
+
+    Parameters
+    ----------
+    Dl, Dq : ndarray, shape (6,)
+        Linear (N s/m, N m s/rad) and quadratic (N s^2/m^2, N m s^2/rad^2) magnitudes.
+    nu : ndarray, shape (6,)
+        (Relative) body velocity, m/s and rad/s.
+    """
+    return np.diag(Dl + Dq * np.abs(nu))
+
+
+def restoring_forces(W: float, B: float, r_g, r_b, phi: float, theta: float) -> np.ndarray:
+    """Hydrostatic restoring vector g(eta), Fossen eq. 4.6 (``gvect``), shape (6,), N and N m.
+
+    Parameters
+    ----------
+    W, B : float
+        Weight and buoyancy, N.
+    r_g, r_b : array-like, shape (3,)
+        CG and CB from CO, m.
+    phi, theta : float
+        Roll and pitch, rad.
+    """
+    xg, yg, zg = r_g
+    xb, yb, zb = r_b
+    sf, cf = math.sin(phi), math.cos(phi)
+    st, ct = math.sin(theta), math.cos(theta)
+    return np.array([
+        (W - B) * st,
+        -(W - B) * ct * sf,
+        -(W - B) * ct * cf,
+        -(yg * W - yb * B) * ct * cf + (zg * W - zb * B) * ct * sf,
+        (zg * W - zb * B) * st + (xg * W - xb * B) * ct * cf,
+        -(xg * W - xb * B) * ct * sf - (yg * W - yb * B) * st,
+    ])
