@@ -25,6 +25,7 @@ from typing import Any
 
 import cv2
 import numpy as np
+from numba import njit
 
 from core.messages import SonarFrame
 
@@ -233,7 +234,8 @@ class WallFix:
     reason : str
         "ok" when accepted, else why not (e.g. "too few points (12 < 20)", "jump 1.02 m > 0.50 m").
     alternatives : dict[str, tuple[float, float]]
-        The other two fits' (x, psi), m and rad (NaN when that fit failed).
+        The other two fits' (x, psi), m and rad (NaN when that fit failed); empty when
+        the detector's ``compare_fits`` is False.
     compute_ms : float
         Wall-clock time spent in :meth:`WallDetector.detect`, ms.
     """
@@ -296,19 +298,61 @@ SEARCH_MERGE_GAP_BEAMS = 16
 SEARCH_MAX_BLOCKS = 4
 
 
+@njit(cache=True, nogil=True)
+def _scan_window(win, lo, blo, a, b, b_lo, b_hi, thr, idx, i0, i1, open_, armed):
+    """Advance the first-return search of beams ``b_lo..b_hi`` over range bins ``a..b``.
+
+    Parameters
+    ----------
+    win : ndarray, shape (n, m), uint8
+        Smoothed beam-major window (one contiguous row per beam); row 0 is beam ``blo``,
+        column 0 is bin ``lo`` (``lo < a`` unless ``a == 0``: the bin before is there).
+    lo, blo, a, b, b_lo, b_hi : int
+    thr : int
+        A bin is a return when its value is above ``thr``.
+    idx, i0, i1, open_, armed : ndarray, shape (n_beams,)
+        Search state, updated in place: bin of the first return (-1), smoothed value of the
+        bin before it and at it, beam still searching, beam armed (a bin at or below the
+        threshold seen since the gate: at bin 0 a beam above the threshold is ring-down or
+        body return, and its return must first drop below).
+    """
+    for j in range(b_lo, b_hi):
+        if not open_[j]:
+            continue
+        row = win[j - blo]
+        c = a
+        if a == 0:
+            armed[j] = row[0 - lo] <= thr
+            c = 1
+        if not armed[j]:
+            while c < b and row[c - lo] > thr:
+                c += 1
+            if c == b:
+                continue
+            armed[j] = True
+        while c < b and row[c - lo] <= thr:
+            c += 1
+        if c < b:
+            idx[j] = c
+            i1[j] = row[c - lo]
+            i0[j] = row[c - 1 - lo]
+            open_[j] = False
+
+
 def _first_crossings(range_major: np.ndarray, cfg: DetectorConfig
                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """First bin above the threshold in each beam (column) of a range-major image, smoothed.
 
-    Each window is transposed to beam-major (a contiguous row per beam, so the search is an
-    ``argmax`` per row) only when the search reaches it. The search walks outwards in range
-    in chunks (``SEARCH_CHUNK_BINS`` bins, doubling) and smooths only the chunk (plus the
-    kernel's half-width on each side, so the values are exactly those of smoothing the whole
-    image) over the blocks of adjacent beams that have no return yet: it stops as soon as
-    every beam has one. Cost therefore scales with the range
-    of the farthest first return, not the frame's size. A beam whose gated range starts above
-    the threshold (ring-down or the vehicle's own structure running past ``min_range_m``)
-    only counts a return after it has dropped below the threshold once.
+    Each window is transposed to beam-major (a contiguous row per beam: ``cv2.sepFilter2D``
+    is fastest on long rows, and the search walks each row) only when the search reaches
+    it. The search walks outwards in range in chunks (``SEARCH_CHUNK_BINS`` bins, doubling)
+    and smooths only the chunk (plus the kernel's half-width on each side, so the values are
+    exactly those of smoothing the whole image) over the blocks of adjacent beams that have
+    no return yet: it stops as soon as every beam has one. Cost therefore scales with the
+    range of the farthest first return, not the frame's size. The walk along each beam is
+    compiled (:func:`_scan_window`). A beam whose gated range starts above the threshold
+    (ring-down or the vehicle's own structure running past ``min_range_m``) only counts a
+    return after it has dropped below the threshold once.
 
     Parameters
     ----------
@@ -326,13 +370,12 @@ def _first_crossings(range_major: np.ndarray, cfg: DetectorConfig
     if k:
         kx = gaussian_kernel(k)                                   # along range
         ky = kx if cfg.smooth_mode == "2d" else np.ones((1, 1), np.float32)  # across beams
-    thr = np.uint8(math.floor(cfg.threshold))  # integer I: I > thr <=> I > floor(thr)
+    thr = int(math.floor(cfg.threshold))  # integer I: I > thr <=> I > floor(thr)
     idx = np.full(nbeam, -1, np.int64)
     i0 = np.zeros(nbeam)
     i1 = np.zeros(nbeam)
-    open_ = np.ones(nbeam, bool)
-    armed = np.ones(nbeam, bool)  # a below-threshold bin has been seen since the gate
-    first = True
+    open_ = np.ones(nbeam, np.bool_)
+    armed = np.zeros(nbeam, np.bool_)
     runs = [(0, nbeam)]  # contiguous blocks of beams still without a return
     a = 0
     margin = max(half, 1)
@@ -349,38 +392,12 @@ def _first_crossings(range_major: np.ndarray, cfg: DetectorConfig
             win = cv2.transpose(range_major[lo:hi, blo:bhi])
             if k:
                 win = cv2.sepFilter2D(win, -1, kx, ky, borderType=cv2.BORDER_REPLICATE)
-            # rows b_lo..b_hi of the block, columns a..b of the chunk
-            sub = win[b_lo - blo:b_hi - blo, a - lo:b - lo]
-            mask = sub > thr
-            r = np.arange(b_hi - b_lo)
-            if first:
-                armed[b_lo:b_hi] = ~mask[:, 0]
-            arm = armed[b_lo:b_hi]
-            if not arm.all():
-                # a run above the threshold that starts at the gate is ring-down or body
-                # return: a beam's return must rise out of a below-threshold bin
-                below = ~mask
-                j0 = below.argmax(axis=1)
-                j0 = np.where(below[r, j0], j0, mask.shape[1])
-                j0[arm] = 0
-                mask &= np.arange(mask.shape[1])[None, :] >= j0[:, None]
-                armed[b_lo:b_hi] = j0 < mask.shape[1]
-            j = mask.argmax(axis=1)
-            new = mask[r, j] & open_[b_lo:b_hi]
-            if new.any():
-                rr = r[new]
-                jj = j[new]
-                beams = rr + b_lo
-                idx[beams] = a + jj
-                i1[beams] = win[rr + (b_lo - blo), jj + (a - lo)]
-                i0[beams] = win[rr + (b_lo - blo), np.maximum(jj + (a - lo) - 1, 0)]
-                open_[beams] = False
-        first = False
+            _scan_window(win, lo, blo, a, b, b_lo, b_hi, thr, idx, i0, i1, open_, armed)
         still = np.flatnonzero(open_)
         if still.size == 0:
             break
         # split the open beams into a few blocks at their widest gaps (each block costs a
-        # cv2 call and a dozen numpy calls; smoothing a few finished beams again is cheaper)
+        # cv2 call; smoothing a few finished beams again is cheaper than more calls)
         gaps = np.diff(still)
         cut = np.flatnonzero(gaps > max(2 * half + 1, SEARCH_MERGE_GAP_BEAMS))
         if cut.size > SEARCH_MAX_BLOCKS - 1:
@@ -485,6 +502,39 @@ def tls_line(pts: np.ndarray, w: np.ndarray | None = None) -> tuple[np.ndarray, 
     return n, float(n @ mean)
 
 
+@njit(cache=True, nogil=True)
+def _ransac_best(p32, L, c, ok, tol):
+    """Index of the best RANSAC hypothesis: most points with ``|L_h . p - c_h| < tol``, ties
+    broken by the smaller sum of those distances (compiled; float32 distances).
+
+    Parameters
+    ----------
+    p32 : ndarray, shape (N, 2), float32   points, m
+    L : ndarray, shape (iters, 2), float32   unit normals of the hypotheses
+    c : ndarray, shape (iters,), float32   their offsets, m
+    ok : ndarray, shape (iters,), bool   hypotheses from two distinct points
+    tol : float32   inlier tolerance, m
+    """
+    best, best_cost, j_best = -1, math.inf, 0
+    for h in range(L.shape[0]):
+        if not ok[h]:
+            continue
+        lx, ly, ch = L[h, 0], L[h, 1], c[h]
+        count = 0
+        for i in range(p32.shape[0]):
+            count += abs(lx * p32[i, 0] + ly * p32[i, 1] - ch) < tol
+        if count < best:
+            continue
+        cost = 0.0
+        for i in range(p32.shape[0]):
+            r = abs(lx * p32[i, 0] + ly * p32[i, 1] - ch)
+            if r < tol:
+                cost += r
+        if count > best or cost < best_cost:
+            best, best_cost, j_best = count, cost, h
+    return j_best
+
+
 def fit_ransac(pts: np.ndarray, tol: float, iters: int, rng: np.random.Generator
                ) -> tuple[np.ndarray, float, np.ndarray] | None:
     """RANSAC line fit, vectorised: all ``iters`` point pairs drawn at once.
@@ -522,20 +572,8 @@ def fit_ransac(pts: np.ndarray, tol: float, iters: int, rng: np.random.Generator
     L[:, 0] = -d[:, 1] / norm
     L[:, 1] = d[:, 0] / norm
     c = (L * a).sum(axis=1)
-    res = L @ p32.T                                # (iters, N) perpendicular distances
-    res -= c[:, None]
-    np.abs(res, out=res)
-    inl = res < np.float32(tol)
-    count = inl.view(np.uint8).sum(axis=1, dtype=np.int32)  # inliers per hypothesis
-    count[~ok] = -1
-    best = count.max()
-    cand = np.flatnonzero(count == best)
-    if cand.size > 1:
-        cost = np.where(inl[cand], res[cand], 0.0).sum(axis=1)
-        j = int(cand[np.argmin(cost)])
-    else:
-        j = int(cand[0])
-    mask = inl[j]
+    j = _ransac_best(p32, L, c, ok, np.float32(tol))
+    mask = np.abs(p32 @ L[j] - c[j]) < np.float32(tol)
     if mask.sum() < 2:
         return None
     n, cc = tls_line(p[mask])
@@ -569,20 +607,33 @@ def fit_lsq(pts: np.ndarray) -> tuple[np.ndarray, float] | None:
     return np.array([1.0 / h, -s / h]), d0 / h
 
 
+@njit(cache=True, nogil=True)
+def _hough_votes(p, cs, rho_lo, inv_drho, n_rho):
+    """Accumulate the votes of points p (N, 2) float32 at the angles of ``cs`` (2, n_psi)
+    float32 (rows cos psi, -sin psi) in rho cells ``floor((rho - rho_lo) * inv_drho)`` of
+    ``[0, n_rho)``; returns the flat index ``ipsi * n_rho + irho`` of the first peak cell and
+    its votes (compiled)."""
+    n_psi = cs.shape[1]
+    acc = np.zeros(n_psi * n_rho, np.int32)
+    for i in range(p.shape[0]):
+        x, y = p[i, 0], p[i, 1]
+        for k in range(n_psi):
+            ir = int(math.floor((x * cs[0, k] + y * cs[1, k] - rho_lo) * inv_drho))
+            if 0 <= ir < n_rho:
+                acc[k * n_rho + ir] += 1
+    k = int(np.argmax(acc))
+    return k, int(acc[k])
+
+
 def _hough_pass(p: np.ndarray, psis: np.ndarray, rho_lo: float, rho_hi: float, drho: float
                 ) -> tuple[float, float, int]:
-    """One Hough accumulation of points p (N, 2) over angles psis (n_psi,) and rho cells of
-    ``drho`` in [rho_lo, rho_hi); returns the peak cell's (psi, rho centre, votes)."""
+    """One Hough accumulation of points p (N, 2) float32 over angles psis (n_psi,) and rho
+    cells of ``drho`` in [rho_lo, rho_hi); returns the peak cell's (psi, rho centre, votes)."""
     cs = np.stack([np.cos(psis), -np.sin(psis)]).astype(np.float32)       # (2, n_psi)
-    rho = p @ cs                                                             # (N, n_psi)
     n_rho = max(1, int(math.ceil((rho_hi - rho_lo) / drho)))
-    ir = np.floor((rho - np.float32(rho_lo)) * np.float32(1.0 / drho)).astype(np.int32)
-    valid = (ir >= 0) & (ir < n_rho)
-    flat = (np.arange(psis.size, dtype=np.int32)[None, :] * n_rho + ir)[valid]
-    acc = np.bincount(flat, minlength=psis.size * n_rho)
-    k = int(acc.argmax())
+    k, votes = _hough_votes(p, cs, np.float32(rho_lo), np.float32(1.0 / drho), n_rho)
     ipsi, irho = divmod(k, n_rho)
-    return float(psis[ipsi]), rho_lo + (irho + 0.5) * drho, int(acc[k])
+    return float(psis[ipsi]), rho_lo + (irho + 0.5) * drho, votes
 
 
 def fit_hough(pts: np.ndarray) -> tuple[np.ndarray, float] | None:
@@ -617,15 +668,34 @@ class WallDetector:
     Parameters
     ----------
     config : DetectorConfig, optional
+    compare_fits : bool, default True
+        Also run the two fits that do not drive the fix (``config.fit`` decides which one
+        does), for ``WallFix.alternatives``: the console's overlay and the comparison. False:
+        only the driving fit runs and ``alternatives`` is empty; the fix, its inliers and its
+        gates are the same either way. Settable at any time (:attr:`compare_fits`), e.g.
+        only while a console shows the overlay.
     """
 
-    def __init__(self, config: DetectorConfig | None = None) -> None:
+    def __init__(self, config: DetectorConfig | None = None, *,
+                 compare_fits: bool = True) -> None:
+        self.compare_fits = compare_fits
         self._config = config if config is not None else DetectorConfig()
         if not isinstance(self._config, DetectorConfig):
             raise ValueError(f"config: expected a DetectorConfig, got {type(config).__name__}")
         self._rng = np.random.default_rng(self._config.seed)
         self._last: WallFix | None = None
         self._jumps: list[tuple[float, float]] = []
+
+    @property
+    def compare_fits(self) -> bool:
+        """Whether :meth:`detect` also runs the alternative fits (see the class docstring)."""
+        return self._compare_fits
+
+    @compare_fits.setter
+    def compare_fits(self, on: bool) -> None:
+        if not isinstance(on, (bool, np.bool_)):
+            raise ValueError(f"compare_fits: {on!r} is not a bool")
+        self._compare_fits = bool(on)
 
     @property
     def config(self) -> DetectorConfig:
@@ -677,17 +747,18 @@ class WallDetector:
         N = pts.shape[0]
         p64 = pts.astype(np.float64)
 
+        method = cfg.fit
         lines: dict[str, tuple[np.ndarray, float] | None] = {}
-        if N >= 2:
-            rs = fit_ransac(p64, cfg.ransac_tol_m, cfg.ransac_iters, self._rng)
-            lines["ransac"] = None if rs is None else (rs[0], rs[1])
-            lines["lsq"] = fit_lsq(p64)
-            lines["hough"] = fit_hough(p64)
-        else:
-            lines = {m: None for m in FITS}
+        for m in (FITS if self._compare_fits else (method,)):
+            if N < 2:
+                lines[m] = None
+            elif m == "ransac":
+                rs = fit_ransac(p64, cfg.ransac_tol_m, cfg.ransac_iters, self._rng)
+                lines[m] = None if rs is None else (rs[0], rs[1])
+            else:
+                lines[m] = fit_lsq(p64) if m == "lsq" else fit_hough(p64)
         poses = {m: (_normal_to_pose(*ln) if ln is not None else (math.nan, math.nan))
                  for m, ln in lines.items()}
-        method = cfg.fit
         x, psi = poses[method]
         line = lines[method]
         if line is not None:
@@ -699,7 +770,7 @@ class WallDetector:
             mask = np.zeros(N, bool)
             inl, rms = 0, math.nan
         ratio = inl / N if N else 0.0
-        alternatives = {m: poses[m] for m in FITS if m != method}
+        alternatives = {m: poses[m] for m in lines if m != method}
 
         reason = self._judge(cfg, N, inl, ratio, x, psi, predicted)
         accepted = reason == "ok"

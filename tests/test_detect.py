@@ -139,6 +139,23 @@ def test_each_fit_can_drive_and_the_other_two_are_alternatives():
         assert fix.x == pytest.approx(3.0, abs=0.05)
 
 
+def test_compare_fits_off_runs_only_the_driving_fit_with_the_same_fix():
+    f = render(3.0, 10.0, seed=5)
+    for method in ("ransac", "lsq", "hough"):
+        full = WallDetector(DetectorConfig(fit=method)).detect(f)
+        only = WallDetector(DetectorConfig(fit=method), compare_fits=False).detect(f)
+        assert only.alternatives == {}
+        assert (only.x, only.psi, only.inliers, only.reason) == (full.x, full.psi,
+                                                                 full.inliers, full.reason)
+    det = WallDetector()
+    assert det.compare_fits is True
+    det.compare_fits = False
+    assert det.detect(f).alternatives == {}
+    with pytest.raises(ValueError, match=r"compare_fits: 'off' is not a bool"):
+        det.compare_fits = "off"
+    assert det.compare_fits is False
+
+
 # ------------------------------------------------------------------------------ real data
 def test_real_oculus_ping_wall_at_leading_edge_of_bright_band(shared):
     from core.protocols.oculus import decode_simple_ping, to_sonar_frame
