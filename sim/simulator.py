@@ -21,6 +21,7 @@ for a seed on one machine.
 from __future__ import annotations
 
 import dataclasses
+import importlib
 import math
 import warnings
 from collections import deque
@@ -180,31 +181,27 @@ class Simulator:
         self._after_tick()
 
     # ------------------------------------------------------------------ construction helpers
-    def _make_sensors(self, cfg: Any):
+    def _make_part(self, cfg: Any, module: str, config: str, part: str, stream: str):
+        """``sim.<module>.<part>(cfg, rng)`` seeded from random stream ``stream``; None when
+        ``cfg`` is False, or when the module cannot be imported and ``cfg`` is None (the
+        default); a dict ``cfg`` is read by ``<config>.from_dict``."""
         if cfg is False:
             return None
         try:
-            from sim import sensors as sensors_mod
+            mod = importlib.import_module(f"sim.{module}")
         except ImportError:
             if cfg is not None:
                 raise
             return None
         if isinstance(cfg, dict):
-            cfg = sensors_mod.SensorConfig.from_dict(cfg)
-        return sensors_mod.SensorSuite(cfg, self._rngs["navigation"])
+            cfg = getattr(mod, config).from_dict(cfg)
+        return getattr(mod, part)(cfg, self._rngs[stream])
+
+    def _make_sensors(self, cfg: Any):
+        return self._make_part(cfg, "sensors", "SensorConfig", "SensorSuite", "navigation")
 
     def _make_sonar(self, cfg: Any):
-        if cfg is False:
-            return None
-        try:
-            from sim import sonar as sonar_mod
-        except ImportError:
-            if cfg is not None:
-                raise
-            return None
-        if isinstance(cfg, dict):
-            cfg = sonar_mod.SonarConfig.from_dict(cfg)
-        return sonar_mod.SonarRenderer(cfg, self._rngs["sonar"])
+        return self._make_part(cfg, "sonar", "SonarConfig", "SonarRenderer", "sonar")
 
     def rng(self, name: str) -> np.random.Generator:
         """The generator of one named stream (:data:`RNG_STREAMS`)."""
