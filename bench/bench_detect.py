@@ -8,7 +8,9 @@ Wall-clock and process CPU time are both reported (medians).
    raw resolution, 120 bins/m over 0.3-25.3 m) at three poses; median of repeated runs, and
    the ratio to a baseline measured in the same process, interleaved with it: one full-frame
    ``cv2.GaussianBlur`` 7x7 of the same image (what a naive smooth-then-search would pay
-   before doing anything else).
+   before doing anything else). Variants: the default config (all three fits), the driving
+   fit only (``compare_fits=False``: no least-squares and Hough alternatives), smoothing
+   along range only, no smoothing.
 2. RANSAC line fit: ``core.detect.fit_ransac`` against ``skimage.measure.ransac`` with
    ``LineModelND`` on the same points (a frame with a fifth of its returns made clutter),
    the same residual threshold and the same number of hypotheses (skimage's adaptive early
@@ -89,12 +91,15 @@ def end_to_end(repeats: int) -> None:
     print(f"{'pose':>14} {'config':>16} {'detect':>8} {'blur7x7':>8} {'ratio':>6} "
           f"{'cpu':>7} {'cpu blur':>8} {'ratio':>6} {'min':>7} {'min blur':>8} "
           f"{'pts':>4} {'dx cm':>6} {'dpsi deg':>8}")
-    variants = {"default (2d)": {}, "smooth range": {"smooth_mode": "range"},
-                "no smoothing": {"smooth_px": 0, "threshold": 130}}
+    # (config changes, compare_fits): "driving fit only" is the controller's path without
+    # the least-squares and Hough alternatives (WallDetector(compare_fits=False))
+    variants = {"default (2d)": ({}, True), "driving fit only": ({}, False),
+                "smooth range": ({"smooth_mode": "range"}, True),
+                "no smoothing": ({"smooth_px": 0, "threshold": 130}, True)}
     for i, (x, p) in enumerate(POSES):
         f = render(x, p, seed=100 + i)
-        for name, kw in variants.items():
-            det = WallDetector(DetectorConfig(**kw))
+        for name, (kw, compare) in variants.items():
+            det = WallDetector(DetectorConfig(**kw), compare_fits=compare)
             fix = det.detect(f)
             t_det, t_blur, c_det, c_blur, m_det, m_blur = interleaved(
                 [lambda: det.detect(f), lambda: cv2.GaussianBlur(f.image, (7, 7), 0)], repeats,

@@ -299,6 +299,25 @@ SEARCH_MAX_BLOCKS = 4
 
 
 @njit(cache=True, nogil=True)
+def _first_above(row, start, end, thr):
+    """First index in ``start..end`` of a uint8 row whose value is above ``thr`` (``end`` if
+    none): 64-byte blocks with no value above ``thr`` are skipped (a vectorised count), then
+    the block with the crossing is walked."""
+    c = start
+    while c + 64 <= end:
+        block = row[c:c + 64]
+        n = 0
+        for t in range(64):
+            n += block[t] > thr
+        if n:
+            break
+        c += 64
+    while c < end and row[c] <= thr:
+        c += 1
+    return c
+
+
+@njit(cache=True, nogil=True)
 def _scan_window(win, lo, blo, a, b, b_lo, b_hi, thr, idx, i0, i1, open_, armed):
     """Advance the first-return search of beams ``b_lo..b_hi`` over range bins ``a..b``.
 
@@ -330,8 +349,7 @@ def _scan_window(win, lo, blo, a, b, b_lo, b_hi, thr, idx, i0, i1, open_, armed)
             if c == b:
                 continue
             armed[j] = True
-        while c < b and row[c - lo] <= thr:
-            c += 1
+        c = _first_above(row, c - lo, b - lo, thr) + lo
         if c < b:
             idx[j] = c
             i1[j] = row[c - lo]
@@ -618,9 +636,9 @@ def _hough_votes(p, cs, rho_lo, inv_drho, n_rho):
     for i in range(p.shape[0]):
         x, y = p[i, 0], p[i, 1]
         for k in range(n_psi):
-            ir = int(math.floor((x * cs[0, k] + y * cs[1, k] - rho_lo) * inv_drho))
-            if 0 <= ir < n_rho:
-                acc[k * n_rho + ir] += 1
+            v = (x * cs[0, k] + y * cs[1, k] - rho_lo) * inv_drho
+            if v >= 0.0 and v < n_rho:          # then int() truncates = floor
+                acc[k * n_rho + int(v)] += 1
     k = int(np.argmax(acc))
     return k, int(acc[k])
 
