@@ -521,46 +521,92 @@ def tls_line(pts: np.ndarray, w: np.ndarray | None = None) -> tuple[np.ndarray, 
 
 
 @njit(cache=True, nogil=True)
-def _ransac_best(p32, L, c, ok, tol):
-    """Index of the best RANSAC hypothesis: most points with ``|L_h . p - c_h| < tol``, ties
-    broken by the smaller sum of those distances (compiled; float32 distances).
+def _tls(p, mask):
+    """Total-least-squares line through the points ``p[mask]`` (compiled :func:`tls_line`):
+    returns (n_x, n_y, c) with unit normal n and ``n . p = c``."""
+    m = 0
+    mx = 0.0
+    my = 0.0
+    for i in range(p.shape[0]):
+        if mask[i]:
+            m += 1
+            mx += p[i, 0]
+            my += p[i, 1]
+    mx /= m
+    my /= m
+    sxx = 0.0
+    syy = 0.0
+    sxy = 0.0
+    for i in range(p.shape[0]):
+        if mask[i]:
+            dx, dy = p[i, 0] - mx, p[i, 1] - my
+            sxx += dx * dx
+            syy += dy * dy
+            sxy += dx * dy
+    theta = 0.5 * math.atan2(2.0 * sxy, sxx - syy)  # direction of the largest spread
+    nx, ny = -math.sin(theta), math.cos(theta)
+    return nx, ny, nx * mx + ny * my
 
-    Parameters
-    ----------
-    p32 : ndarray, shape (N, 2), float32   points, m
-    L : ndarray, shape (iters, 2), float32   unit normals of the hypotheses
-    c : ndarray, shape (iters,), float32   their offsets, m
-    ok : ndarray, shape (iters,), bool   hypotheses from two distinct points
-    tol : float32   inlier tolerance, m
-    """
-    best, best_cost, j_best = -1, math.inf, 0
-    for h in range(L.shape[0]):
-        if not ok[h]:
+
+@njit(cache=True, nogil=True)
+def _ransac(p, ij, tol):
+    """RANSAC on points p (N, 2) float64 with the hypotheses' point pairs ``ij`` (2, iters)
+    (compiled; see :func:`fit_ransac`). Returns (n_x, n_y, c, inlier_mask, ok)."""
+    N = p.shape[0]
+    iters = ij.shape[1]
+    p32 = p.astype(np.float32)
+    tol32 = np.float32(tol)
+    best, best_cost = -1, math.inf
+    bx, by, bc = np.float32(0.0), np.float32(0.0), np.float32(0.0)
+    for h in range(iters):
+        ax, ay = p32[ij[0, h], 0], p32[ij[0, h], 1]
+        dx, dy = p32[ij[1, h], 0] - ax, p32[ij[1, h], 1] - ay
+        norm = np.float32(math.sqrt(np.float64(dx) * dx + np.float64(dy) * dy))
+        if not norm > 1e-6:
             continue
-        lx, ly, ch = L[h, 0], L[h, 1], c[h]
+        lx, ly = -dy / norm, dx / norm             # unit normal of the hypothesis
+        ch = lx * ax + ly * ay
         count = 0
-        for i in range(p32.shape[0]):
-            count += abs(lx * p32[i, 0] + ly * p32[i, 1] - ch) < tol
+        for i in range(N):
+            count += abs(lx * p32[i, 0] + ly * p32[i, 1] - ch) < tol32
         if count < best:
             continue
-        cost = 0.0
-        for i in range(p32.shape[0]):
+        cost = 0.0                                 # ties: the smaller inlier distance sum
+        for i in range(N):
             r = abs(lx * p32[i, 0] + ly * p32[i, 1] - ch)
-            if r < tol:
+            if r < tol32:
                 cost += r
         if count > best or cost < best_cost:
-            best, best_cost, j_best = count, cost, h
-    return j_best
+            best, best_cost, bx, by, bc = count, cost, lx, ly, ch
+    mask = np.zeros(N, np.bool_)
+    if best < 2:
+        return 0.0, 0.0, 0.0, mask, False
+    for i in range(N):
+        mask[i] = abs(bx * p32[i, 0] + by * p32[i, 1] - bc) < tol32
+    nx, ny, c = _tls(p, mask)
+    for _ in range(2):  # local optimisation: re-select inliers of the refit, refit
+        m2 = np.empty(N, np.bool_)
+        n2 = 0
+        same = True
+        for i in range(N):
+            m2[i] = abs(p[i, 0] * nx + p[i, 1] * ny - c) < tol
+            n2 += m2[i]
+            same = same and m2[i] == mask[i]
+        if n2 < 2 or same:
+            break
+        mask = m2
+        nx, ny, c = _tls(p, mask)
+    return nx, ny, c, mask, True
 
 
 def fit_ransac(pts: np.ndarray, tol: float, iters: int, rng: np.random.Generator
                ) -> tuple[np.ndarray, float, np.ndarray] | None:
-    """RANSAC line fit, vectorised: all ``iters`` point pairs drawn at once.
+    """RANSAC line fit, compiled: ``iters`` point pairs drawn at once from ``rng``.
 
-    Every hypothesis (the line through a random pair) is scored at once on an (iters, N)
-    float32 matrix of perpendicular distances; the hypothesis with the most inliers (ties: the
+    Every hypothesis (the line through a random pair) is scored on the float32
+    perpendicular distances of all points; the hypothesis with the most inliers (ties: the
     smallest sum of inlier distances) wins, and its consensus set is refitted by total least
-    squares, then the inliers of the refitted line are refitted once more.
+    squares, then the inliers of the refitted line are refitted up to twice more.
 
     Parameters
     ----------
@@ -573,35 +619,15 @@ def fit_ransac(pts: np.ndarray, tol: float, iters: int, rng: np.random.Generator
     -------
     (n, c, inlier_mask) with ``n . p = c`` or None when fewer than 2 distinct points.
     """
-    p = np.asarray(pts, dtype=np.float64)
+    p = np.ascontiguousarray(pts, dtype=np.float64)
     N = p.shape[0]
     if N < 2:
         return None
-    p32 = p.astype(np.float32)
     ij = rng.integers(0, N, size=(2, iters))
-    a, b = p32[ij[0]], p32[ij[1]]
-    d = b - a
-    norm = np.hypot(d[:, 0], d[:, 1])
-    ok = norm > 1e-6
-    if not ok.any():
+    nx, ny, c, mask, ok = _ransac(p, ij, float(tol))
+    if not ok:
         return None
-    norm[~ok] = 1.0
-    L = np.empty((iters, 2), np.float32)          # unit normals of the hypotheses
-    L[:, 0] = -d[:, 1] / norm
-    L[:, 1] = d[:, 0] / norm
-    c = (L * a).sum(axis=1)
-    j = _ransac_best(p32, L, c, ok, np.float32(tol))
-    mask = np.abs(p32 @ L[j] - c[j]) < np.float32(tol)
-    if mask.sum() < 2:
-        return None
-    n, cc = tls_line(p[mask])
-    for _ in range(2):  # local optimisation: re-select inliers of the refit, refit
-        m2 = np.abs(p @ n - cc) < tol
-        if m2.sum() < 2 or np.array_equal(m2, mask):
-            break
-        mask = m2
-        n, cc = tls_line(p[mask])
-    return n, cc, mask
+    return np.array([nx, ny]), float(c), mask
 
 
 def fit_lsq(pts: np.ndarray) -> tuple[np.ndarray, float] | None:
