@@ -16,14 +16,12 @@ from core.protocols.dsp3000 import encode_dsp3000
 from core.protocols.pd0 import iter_pd0
 from sim.virtual import PtyDevice
 
+from helpers import wait_for as _wait_for
+
 
 def wait_for(pred, timeout=3.0, step=0.005):
-    t_end = time.monotonic() + timeout
-    while time.monotonic() < t_end:
-        if pred():
-            return True
-        time.sleep(step)
-    return bool(pred())
+    """:func:`helpers.wait_for`, polling faster (driver latencies are measured here)."""
+    return _wait_for(pred, timeout, step)
 
 
 def write_split(dev: PtyDevice, data: bytes, rng: np.random.Generator, n_chunks: int, pause=0.002):

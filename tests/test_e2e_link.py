@@ -34,6 +34,8 @@ from core.messages import (AttitudeSample, AutopilotState, DepthSample, DvlSampl
                            SonarFrame)
 from sim.scenario import build, load_scenario
 
+from helpers import wait_for as _wait_for
+
 pytestmark = [pytest.mark.e2e, pytest.mark.timeout(300)]
 
 RUN_S = 62.0
@@ -64,12 +66,8 @@ class CountingLink:
 
 
 def wait_for(pred, timeout, step=0.05):
-    t_end = time.monotonic() + timeout
-    while time.monotonic() < t_end:
-        if pred():
-            return True
-        time.sleep(step)
-    return bool(pred())
+    """:func:`helpers.wait_for`, polling every 50 ms (a whole vehicle in a subprocess)."""
+    return _wait_for(pred, timeout, step)
 
 
 @pytest.fixture

@@ -15,6 +15,8 @@ from core.drivers import LinkError
 from core.drivers.mavlink import ManualScaling, MavlinkAutopilot, load_signing_key, mavutil
 from sim.virtual import MavlinkVehicle
 
+from helpers import wait_for
+
 
 def free_udp_port() -> int:
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -22,15 +24,6 @@ def free_udp_port() -> int:
     port = s.getsockname()[1]
     s.close()
     return port
-
-
-def wait_for(pred, timeout=3.0, step=0.01):
-    t_end = time.monotonic() + timeout
-    while time.monotonic() < t_end:
-        if pred():
-            return True
-        time.sleep(step)
-    return bool(pred())
 
 
 @pytest.fixture

@@ -14,14 +14,7 @@ from core.linkfile import load_linkfile
 from core.protocols.dsp3000 import Dsp3000Stream
 from sim.virtual import Dsp3000Device, PtyDevice, VirtualVehicle, main
 
-
-def wait_for(pred, timeout=3.0, step=0.01):
-    t_end = time.monotonic() + timeout
-    while time.monotonic() < t_end:
-        if pred():
-            return True
-        time.sleep(step)
-    return bool(pred())
+from helpers import wait_for
 
 
 @pytest.fixture
