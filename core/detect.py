@@ -669,15 +669,25 @@ def _hough_votes(p, cs, rho_lo, inv_drho, n_rho):
     return k, int(acc[k])
 
 
-def _hough_pass(p: np.ndarray, psis: np.ndarray, rho_lo: float, rho_hi: float, drho: float
-                ) -> tuple[float, float, int]:
+def _hough_table(psis: np.ndarray) -> np.ndarray:
+    """(2, n_psi) float32 rows cos psi, -sin psi."""
+    return np.stack([np.cos(psis), -np.sin(psis)]).astype(np.float32)
+
+
+def _hough_pass(p: np.ndarray, psis: np.ndarray, rho_lo: float, rho_hi: float, drho: float,
+                cs: np.ndarray | None = None) -> tuple[float, float, int]:
     """One Hough accumulation of points p (N, 2) float32 over angles psis (n_psi,) and rho
-    cells of ``drho`` in [rho_lo, rho_hi); returns the peak cell's (psi, rho centre, votes)."""
-    cs = np.stack([np.cos(psis), -np.sin(psis)]).astype(np.float32)       # (2, n_psi)
+    cells of ``drho`` in [rho_lo, rho_hi); returns the peak cell's (psi, rho centre, votes).
+    ``cs`` is ``_hough_table(psis)`` when precomputed."""
+    if cs is None:
+        cs = _hough_table(psis)
     n_rho = max(1, int(math.ceil((rho_hi - rho_lo) / drho)))
     k, votes = _hough_votes(p, cs, np.float32(rho_lo), np.float32(1.0 / drho), n_rho)
     ipsi, irho = divmod(k, n_rho)
     return float(psis[ipsi]), rho_lo + (irho + 0.5) * drho, votes
+
+
+_HOUGH_COARSE_CS = _hough_table(_HOUGH_COARSE_PSIS)
 
 
 def fit_hough(pts: np.ndarray) -> tuple[np.ndarray, float] | None:
@@ -692,7 +702,7 @@ def fit_hough(pts: np.ndarray) -> tuple[np.ndarray, float] | None:
         return None
     r = np.hypot(p[:, 0], p[:, 1])
     psi0, rho0, _ = _hough_pass(p, _HOUGH_COARSE_PSIS, 0.0, float(r.max()) + HOUGH_COARSE_M,
-                                HOUGH_COARSE_M)
+                                HOUGH_COARSE_M, _HOUGH_COARSE_CS)
     psis = psi0 + _HOUGH_FINE_OFFSETS
     psi1, rho1, _ = _hough_pass(p, psis, rho0 - HOUGH_FINE_SPAN_M, rho0 + HOUGH_FINE_SPAN_M,
                                 HOUGH_FINE_M)
