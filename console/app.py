@@ -89,6 +89,18 @@ class _CommandThread(threading.Thread):
         self.q.put((-1, 0, None))
 
 
+class _Widgets:
+    """References to the console's widgets, taken once after compose."""
+
+    def __init__(self, app: "ConsoleApp"):
+        q = app.query_one
+        self.modebar, self.estimate = q(ModeBar), q(EstimatePanel)
+        self.tuning, self.thrust, self.links = q(TuningTable), q(ThrustBars), q(LinksPanel)
+        self.msg = q("#tuning-msg", TextPanel)
+        self.fan, self.plots = q(SonarFan), q(ErrorPlots)
+        self.alerts = q("#alerts", RichLog)
+
+
 class ConsoleApp(App):
     """The operator console.
 
@@ -144,6 +156,7 @@ class ConsoleApp(App):
         self._prev_params: dict[str, float] = {}
         self._core_exit_reported = False
         self._cmd = _CommandThread(self, client)
+        self._widgets: _Widgets | None = None
 
     # ------------------------------------------------------------------ layout
     def compose(self) -> ComposeResult:
@@ -179,6 +192,13 @@ class ConsoleApp(App):
         if self._poll_enabled:
             self.set_interval(POLL_S, self.poll_core)
 
+    @property
+    def w(self) -> "_Widgets":
+        """The main screen's widgets, looked up once (no DOM query per telemetry update)."""
+        if self._widgets is None:
+            self._widgets = _Widgets(self)
+        return self._widgets
+
     def on_resize(self, event) -> None:
         self.screen.set_class(event.size.width < 120, "-narrow")
         self.screen.set_class(event.size.height < 36, "-short")
@@ -201,7 +221,7 @@ class ConsoleApp(App):
             self.alert("alarm", f"embedded core exited (code {self.core_proc.returncode}); log: {self.core_log}")
 
     def ingest_frame(self, frame: Any) -> None:
-        self.query_one(SonarFan).set_frame(frame)
+        self.w.fan.set_frame(frame)
 
     def ingest_telemetry(self, tel: dict) -> None:
         """Show one telemetry snapshot (also the entry point for replays)."""
@@ -210,7 +230,7 @@ class ConsoleApp(App):
             self.alert("info", "core time went back: a new core session")
             self.start_values = {}
             self._prev_params = {}
-            self.query_one(ErrorPlots).clear()
+            self.w.plots.clear()
         if self.core_state == "lost":
             self.alert("info", f"core back at {self.address}")
         self.core_state = "ok"
@@ -223,27 +243,27 @@ class ConsoleApp(App):
                        if v is not None and self._prev_params.get(k) is not None
                        and abs(v - self._prev_params[k]) > 1e-12]
             if changed:
-                self.query_one(ErrorPlots).mark(tel.get("t", 0.0), " ".join(changed))
+                self.w.plots.mark(tel.get("t", 0.0), " ".join(changed))
         self._prev_params = params
         for a in tel.get("alerts") or []:
             k = (a.get("t"), a.get("text"))
             if k not in self._seen_alerts:
                 self._seen_alerts.add(k)
                 self.alert(a.get("level", "info"), a.get("text", ""), a.get("t"))
-        self.query_one(ErrorPlots).add(tel.get("t", 0.0), tel.get("errors") or {})
+        self.w.plots.add(tel.get("t", 0.0), tel.get("errors") or {})
         sp = tel.get("setpoint") or {}
         if sp.get("x_d") is not None and sp.get("psi_d_deg") is not None:
-            self.query_one(SonarFan).set_setpoint(sp["x_d"], math.radians(sp["psi_d_deg"]))
+            self.w.fan.set_setpoint(sp["x_d"], math.radians(sp["psi_d_deg"]))
         self._render_all()
 
     def _render_all(self) -> None:
-        tel = self.telemetry
-        self.query_one(ModeBar).show(tel, self.core_state, self.address)
-        self.query_one(EstimatePanel).show(tel)
-        self.query_one(TuningTable).show(tel, self.selected, self.steps, self.start_values)
-        self.query_one(ThrustBars).show(tel)
-        self.query_one(LinksPanel).show(tel)
-        self.query_one("#tuning-msg", TextPanel).set_text(Text(self.message, style=self._msg_style))
+        tel, w = self.telemetry, self.w
+        w.modebar.show(tel, self.core_state, self.address)
+        w.estimate.show(tel)
+        w.tuning.show(tel, self.selected, self.steps, self.start_values)
+        w.thrust.show(tel)
+        w.links.show(tel)
+        w.msg.set_text(Text(self.message, style=self._msg_style))
 
     _msg_style = "grey70"
 
@@ -253,12 +273,12 @@ class ConsoleApp(App):
             t = (self.telemetry or {}).get("t")
         stamp = f"{t:8.1f}" if t is not None else "       -"
         style = {"alarm": "bold red", "warning": "yellow", "error": "red"}.get(level, "grey70")
-        self.query_one("#alerts", RichLog).write(Text(f"{stamp} {level.upper():<7} {text}", style=style))
+        self.w.alerts.write(Text(f"{stamp} {level.upper():<7} {text}", style=style))
 
     def set_message(self, text: str, ok: bool | None = None) -> None:
         self.message = text
         self._msg_style = "green" if ok else ("bold red" if ok is False else "grey70")
-        self.query_one("#tuning-msg", TextPanel).set_text(Text(text, style=self._msg_style))
+        self.w.msg.set_text(Text(text, style=self._msg_style))
 
     # ------------------------------------------------------------------ commands out
     def send(self, cmd: dict) -> None:

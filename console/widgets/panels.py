@@ -1,14 +1,21 @@
 """Text panels: mode bar, estimate, tuning table, link health and loop timing, alerts.
 
-A :class:`TextPanel` re-renders only when its text changed, and never asks for a new layout,
-so 10 Hz telemetry costs one small repaint per panel that changed.
+A :class:`TextPanel` re-renders only when its text changed, repaints only the rows that
+changed, and asks for a new layout only when its number of lines changes.
 """
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
 
+from rich.cells import cell_len
+from rich.segment import Segment
 from rich.text import Text
+from textual.content import Content
+from textual.geometry import Region
+from textual.strip import Strip
+from textual.style import Style as TStyle
+from textual.visual import RenderOptions
 from textual.widget import Widget
 
 
@@ -19,22 +26,133 @@ def fmt(v, spec: str = "+.3f", none: str = "--") -> str:
 
 
 class TextPanel(Widget):
-    """A widget showing one Rich Text, repainted only on change."""
+    """A widget showing one Rich Text, repainting only the rows that changed.
+
+    The Text is rendered with Textual's own Content rendering (the same wrapping, styles and
+    selection offsets as a plain ``render()``), straight to Strips kept by the widget; a new
+    Text re-renders once and refreshes only the rows whose Strips differ, with no new layout
+    unless the number of lines changed. At 10 Hz telemetry most rows of a panel stay as they
+    are (headers, tables whose values did not move) and are not repainted.
+    """
 
     DEFAULT_CSS = "TextPanel { height: auto; }"
 
     def __init__(self, **kw):
         super().__init__(**kw)
         self.text = Text()
+        self._rows: list[Strip] = []
+        self._render_key: tuple | None = None  # (width, height, visual style) of _rows
+
+    @staticmethod
+    def _same(a: Text, b: Text) -> bool:
+        return a.plain == b.plain and a.spans == b.spans and a.style == b.style
 
     def set_text(self, text: Text) -> None:
-        if text.plain != self.text.plain or text.spans != self.text.spans:
-            relayout = text.plain.count("\n") != self.text.plain.count("\n")
-            self.text = text
+        if self._same(text, self.text):
+            return
+        relayout = text.plain.count("\n") != self.text.plain.count("\n")
+        self.text = text
+        if relayout or self._render_key is None or not self.is_mounted:
+            self._render_key = None
             self.refresh(layout=relayout)
+            return
+        old = self._rows
+        self._build()
+        w = self.size.width
+        rows = self._rows
+        changed = [y for y in range(max(len(rows), len(old)))
+                   if y >= len(rows) or y >= len(old) or rows[y] != old[y]]
+        if changed:
+            self.refresh(*(Region(0, y, w, 1) for y in changed))
+
+    def _build(self) -> None:
+        """Render the Text to rows, exactly as Textual's Content rendering would.
+
+        Lines that fit the width (nearly all) take a fast path that builds the Segments
+        directly, with the combined styles cached per span combination and the per-cell
+        selection offsets cached per position; an overflowing (wrapping) line, and the whole
+        Text while a selection is active, go through :meth:`Content.render_strips`.
+        """
+        width, height = self.size
+        vstyle = self.visual_style
+        if self._render_key is None or self._render_key[2] != vstyle:
+            self._style_cache: dict = {}
+        self._render_key = (width, height, vstyle)
+        if not width:
+            self._rows = []
+            return
+        selection = self.text_selection
+        if selection is not None or self.text.style:
+            self._rows = self._content_rows(self.text, width, height, selection)
+            return
+        rows: list[Strip] = []
+        for y, line in enumerate(self.text.split("\n", allow_blank=True)):
+            if len(rows) >= height:
+                break
+            if cell_len(line.plain) <= width:
+                rows.append(self._fast_line(line, y, vstyle))
+            else:  # wraps: Content's own wrapping, with this line's y in the offsets
+                pad = Text("\n" * y)
+                rows.extend(self._content_rows(pad + line, width, None, None)[y:])
+        self._rows = rows[:height]
+
+    def _content_rows(self, text: Text, width: int, height: int | None, selection) -> list[Strip]:
+        sel_style = (None if selection is None else
+                     TStyle.from_styles(self.screen.get_component_styles("screen--selection")))
+        content = Content.from_rich_text(text, console=self.app.console)
+        opts = RenderOptions(self._get_style, self.styles, selection, sel_style)
+        return content.render_strips(width, height, self.visual_style, opts)
+
+    def _fast_line(self, line: Text, y: int, vstyle: TStyle) -> Strip:
+        """One line that fits: the Segments ``Content.render`` + ``to_strip`` would give."""
+        plain = line.plain
+        cache = self._style_cache
+        spans = line.spans
+        segs: list[Segment] = []
+        if not spans:
+            bounds = [(0, len(plain), ())]
+        else:
+            cuts = sorted({0, len(plain), *(sp.start for sp in spans), *(sp.end for sp in spans)})
+            bounds = [(a, b, tuple(i for i, sp in enumerate(spans) if sp.start <= a < sp.end))
+                      for a, b in zip(cuts, cuts[1:]) if b > a]
+        for a, b, active in bounds:
+            key = (tuple(spans[i].style for i in active) if spans else None, a, y)
+            rs = cache.get(key)
+            if rs is None:
+                if spans:
+                    tstyle = TStyle.combine([vstyle, *(self._span_style(spans[i].style) for i in active)])
+                else:
+                    tstyle = vstyle
+                rs = cache[key] = (vstyle + tstyle).rich_style_with_offset(a, y)
+            segs.append(Segment(plain[a:b], rs))
+        return Strip(segs, cell_len(plain))
+
+    def _span_style(self, style) -> TStyle:
+        cache = self._style_cache
+        k = ("span", style)
+        ts = cache.get(k)
+        if ts is None:
+            rich = self.app.console.get_style(style) if isinstance(style, str) else style
+            ts = cache[k] = TStyle.from_rich_style(rich, self.app.ansi_theme)
+        return ts
 
     def render(self) -> Text:
-        return self.text
+        return self.text  # for text selection (get_selection); drawing is render_line's
+
+    def render_line(self, y: int) -> Strip:
+        if self._render_key != (self.size.width, self.size.height, self.visual_style):
+            self._build()
+        if 0 <= y < len(self._rows):
+            return self._rows[y]
+        return Strip.blank(self.size.width, self.visual_style.rich_style)
+
+    def notify_style_update(self) -> None:
+        super().notify_style_update()
+        self._render_key = None
+
+    def selection_updated(self, selection) -> None:
+        self._render_key = None
+        self.refresh()
 
     def get_content_height(self, container, viewport, width: int) -> int:
         return max(1, self.text.plain.count("\n") + 1)

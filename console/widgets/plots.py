@@ -12,6 +12,7 @@ from collections import deque
 import numpy as np
 from rich.segment import Segment
 from rich.style import Style
+from textual.geometry import Region
 from textual.strip import Strip
 from textual.widget import Widget
 
@@ -34,10 +35,17 @@ class ErrorPlots(Widget):
     """
 
     DEFAULT_CSS = "ErrorPlots { height: 1fr; }"
+    #: redraw at most once per this much core time (5 Hz at speed 1); a sample that arrives
+    #: sooner is drawn with the next one, or after :attr:`FLUSH_S` of wall time at the latest
+    REDRAW_S = 0.2
+    FLUSH_S = 0.25
 
     def __init__(self, window_s: float = 60.0, **kw):
         super().__init__(**kw)
         self.window_s = window_s
+        self._drawn_t = -math.inf  # core time of the last redraw
+        self._flush_timer = None
+        self._built_size = None
         self.t: deque[float] = deque(maxlen=4000)
         self.v = [deque(maxlen=4000) for _ in TRACES]
         self.marks: deque[tuple[float, str]] = deque(maxlen=50)
@@ -52,24 +60,52 @@ class ErrorPlots(Widget):
             val = errors.get(key) if errors else None
             dq.append(math.nan if val is None else float(val))
         self._dirty = True
-        self.refresh()
+        if t - self._drawn_t >= self.REDRAW_S - 1e-6 or t < self._drawn_t:
+            self._redraw()
+        elif self._flush_timer is None and self.is_mounted:
+            self._flush_timer = self.set_timer(self.FLUSH_S, self._flush)
+
+    def _flush(self) -> None:
+        self._flush_timer = None
+        if self._dirty:
+            self._redraw()
+
+    def _redraw(self) -> None:
+        """Rebuild now and repaint only the rows whose Strips changed."""
+        self._drawn_t = self.t[-1] if self.t else -math.inf
+        if self._built_size != self.size or not self._strips:
+            self._built_size = None
+            self.refresh()  # built lazily in render_line, every row
+            return
+        old = self._strips
+        self._rebuild()
+        w = self.size.width
+        rows = [y for y in range(max(len(old), len(self._strips)))
+                if y >= len(old) or y >= len(self._strips) or old[y] != self._strips[y]]
+        if rows:
+            self.refresh(*(Region(0, y, w, 1) for y in rows))
 
     def mark(self, t: float, label: str) -> None:
         self.marks.append((float(t), label))
         self._dirty = True
+        self._drawn_t = -math.inf  # the next sample redraws, whatever its time
 
     def clear(self) -> None:
         self.t.clear()
         for dq in self.v:
             dq.clear()
         self.marks.clear()
-        self._dirty = True
+        self._built_size = None  # rebuilt at the next paint
+        self._drawn_t = -math.inf
+        self.refresh()
 
     def on_resize(self, event) -> None:
-        self._dirty = True
+        self._built_size = None
+        self.refresh()
 
     def _rebuild(self) -> None:
         self._dirty = False
+        self._built_size = self.size
         W, H = self.size.width, self.size.height
         pw = W - LABEL_W
         if pw < 4 or H < len(TRACES) + 1:
@@ -145,7 +181,7 @@ class ErrorPlots(Widget):
         self._strips = strips
 
     def render_line(self, y: int) -> Strip:
-        if self._dirty:
+        if self._built_size != self.size:  # first draw or new size (both repaint every row)
             self._rebuild()
         if 0 <= y < len(self._strips):
             return self._strips[y]
