@@ -77,6 +77,7 @@ class TextPanel(Widget):
         vstyle = self.visual_style
         if self._render_key is None or self._render_key[2] != vstyle:
             self._style_cache: dict = {}
+            self._wrapped: dict[int, tuple] = {}  # y -> (line key, its rows)
         self._render_key = (width, height, vstyle)
         if not width:
             self._rows = []
@@ -92,8 +93,11 @@ class TextPanel(Widget):
             if cell_len(line.plain) <= width:
                 rows.append(self._fast_line(line, y, vstyle))
             else:  # wraps: Content's own wrapping, with this line's y in the offsets
-                pad = Text("\n" * y)
-                rows.extend(self._content_rows(pad + line, width, None, None)[y:])
+                key = (line.plain, tuple(line.spans), y, width)
+                got = self._wrapped.get(y)
+                if got is None or got[0] != key:
+                    got = self._wrapped[y] = (key, self._content_rows(Text("\n" * y) + line, width, None, None)[y:])
+                rows.extend(got[1])
         self._rows = rows[:height]
 
     def _content_rows(self, text: Text, width: int, height: int | None, selection) -> list[Strip]:

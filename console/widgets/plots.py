@@ -62,7 +62,7 @@ class ErrorPlots(Widget):
         self._dirty = True
         if t - self._drawn_t >= self.REDRAW_S - 1e-6 or t < self._drawn_t:
             self._redraw()
-        elif self._flush_timer is None and self.is_mounted:
+        elif self._flush_timer is None and self.is_mounted:  # if no sample follows soon
             self._flush_timer = self.set_timer(self.FLUSH_S, self._flush)
 
     def _flush(self) -> None:
@@ -72,6 +72,9 @@ class ErrorPlots(Widget):
 
     def _redraw(self) -> None:
         """Rebuild now and repaint only the rows whose Strips changed."""
+        if self._flush_timer is not None:
+            self._flush_timer.stop()
+            self._flush_timer = None
         self._drawn_t = self.t[-1] if self.t else -math.inf
         if self._built_size != self.size or not self._strips:
             self._built_size = None
