@@ -47,6 +47,7 @@ _COLOURS = _palette()
 STYLES = [Style(color=_COLOURS[t], bgcolor=_COLOURS[b]) for t in range(N_COLOURS) for b in range(N_COLOURS)]
 LABEL_STYLE = Style(color="white", bgcolor="black", bold=True)
 HALF = "\u2580"
+_SEGMENTS: dict[tuple[int, int], Segment] = {}  # (colour code, run length) -> Segment (immutable)
 
 
 def nice_step(span: float, n: int = 4) -> float:
@@ -286,21 +287,34 @@ class SonarFan(Widget):
         for (cy, cx), ch in labels.items():
             by_row.setdefault(cy, {})[cx] = ch
         codes = pix[0::2].astype(np.int32) * N_COLOURS + pix[1::2]
-        for y in range(codes.shape[0]):
-            row = codes[y]
-            lab = by_row.get(y + geo.top_rows)
-            if lab:
-                row = row.copy()
-                row[list(lab)] = -1  # label cells
-            cut = (np.flatnonzero(np.diff(row)) + 1).tolist()
-            segs: list[Segment] = []
-            for s0, e0 in zip([0, *cut], [*cut, w]):
-                code = int(row[s0])
-                if code < 0:
-                    segs.append(Segment("".join(lab[i] for i in range(s0, e0)), LABEL_STYLE))
-                else:
-                    segs.append(Segment(HALF * (e0 - s0), STYLES[code]))
-            strips.append(Strip(segs, w))
+        for (cy, cx) in labels:
+            if 0 <= cy - geo.top_rows < codes.shape[0]:
+                codes[cy - geo.top_rows, cx] = -1  # label cells
+        # runs of equal code, all rows at once: (row, start) of every run
+        starts = np.ones(codes.shape, dtype=bool)
+        starts[:, 1:] = codes[:, 1:] != codes[:, :-1]
+        r_idx, c_idx = np.nonzero(starts)
+        run_codes = codes[r_idx, c_idx].tolist()
+        r_idx, c_idx = r_idx.tolist(), c_idx.tolist()
+        seg_cache = _SEGMENTS
+        if len(seg_cache) > 20000:
+            seg_cache.clear()
+        n = len(r_idx)
+        segs: list[Segment] = []
+        for k in range(n):
+            y, s0, code = r_idx[k], c_idx[k], run_codes[k]
+            e0 = c_idx[k + 1] if k + 1 < n and r_idx[k + 1] == y else w
+            if code < 0:
+                lab = by_row[y + geo.top_rows]
+                segs.append(Segment("".join(lab[i] for i in range(s0, e0)), LABEL_STYLE))
+            else:
+                seg = seg_cache.get((code, e0 - s0))
+                if seg is None:
+                    seg = seg_cache[(code, e0 - s0)] = Segment(HALF * (e0 - s0), STYLES[code])
+                segs.append(seg)
+            if e0 == w:
+                strips.append(Strip(segs, w))
+                segs = []
         return strips
 
     def render_line(self, y: int) -> Strip:
