@@ -1,6 +1,6 @@
 """Snapshots of the main screen, made deterministic by replaying recorded channel traffic.
 
-``__snapshots__/paper_calm_seed1.replay.gz`` holds the channel messages (the exact wire bytes:
+``tests/data/paper_calm_seed1.replay.gz`` holds the channel messages (the exact wire bytes:
 ``T`` + JSON telemetry, ``F`` + frame) of a real engine on the paper-calm simulator at seed 1,
 run in lockstep: telemetry every 0.2 s of simulated time for 25 s, then the last sonar frame.
 Wall-clock figures (loop compute times, fix compute_ms) are replaced by fixed values. It is a
@@ -24,7 +24,7 @@ from console.app import ConsoleApp
 from core.channel import TOPIC_FRAME, TOPIC_TELEMETRY, decode_frame
 from core.server import frame_message, make_engine
 
-REPLAY = Path(__file__).parent / "__snapshots__" / "paper_calm_seed1.replay.gz"
+REPLAY = Path(__file__).parent / "data" / "paper_calm_seed1.replay.gz"
 
 LOOP = {"rate_hz": 50.0, "period_ms_mean": 20.0, "period_ms_p99": 20.0, "period_ms_max": 20.0,
         "compute_ms_mean": 1.2, "compute_ms_p99": 4.5, "compute_ms_max": 6.0, "overruns": 0}
