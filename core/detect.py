@@ -396,7 +396,7 @@ def _first_crossings(range_major: np.ndarray, cfg: DetectorConfig
     armed = np.zeros(nbeam, np.bool_)
     runs = [(0, nbeam)]  # contiguous blocks of beams still without a return
     a = 0
-    margin = max(half, 1)
+    margin = half + 1  # the bin before a crossing at a is smoothed too: a - 1 - half
     chunk = SEARCH_CHUNK_BINS
     while a < nbin:
         b = min(nbin, a + chunk)

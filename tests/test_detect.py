@@ -248,10 +248,8 @@ def test_ring_down_past_the_gate_is_not_taken_for_the_wall():
 
 
 # ------------------------------------------------------------------------------ internals
-def test_chunked_first_return_search_equals_smoothing_the_whole_frame():
-    f = render(6.0, -35.0, seed=9)            # many beams with no return: a full-range search
-    cfg = DetectorConfig()
-    pts = first_returns(f, cfg)
+def _first_returns_smoothing_whole_frame(f, cfg):
+    """Reference for the chunked search: smooth the whole gated frame at once, then scan."""
     k0 = int(math.ceil((cfg.min_range_m - f.range_start) / f.bin_m - 0.5))
     g = cv2.getGaussianKernel(7, 0).astype(np.float32)     # the whole gated frame at once
     sm = cv2.sepFilter2D(f.image[k0:], -1, g, g, borderType=cv2.BORDER_REPLICATE)
@@ -272,9 +270,36 @@ def test_chunked_first_return_search_equals_smoothing_the_whole_frame():
             frac = min(1.0, max(0.0, (cfg.threshold - i0) / (i1 - i0)))
             rr = f.range_start + (k0 + k - 0.5 + frac) * f.bin_m
             ref.append((rr * math.cos(f.bearings[j]), rr * math.sin(f.bearings[j])))
-    ref = np.array(ref, np.float32)
+    return np.array(ref, np.float32)
+
+
+def test_chunked_first_return_search_equals_smoothing_the_whole_frame():
+    f = render(6.0, -35.0, seed=9)            # many beams with no return: a full-range search
+    cfg = DetectorConfig()
+    ref = _first_returns_smoothing_whole_frame(f, cfg)
     assert 30 < len(ref) < f.n_beams
-    np.testing.assert_allclose(pts, ref, atol=1e-5)
+    np.testing.assert_allclose(first_returns(f, cfg), ref, atol=1e-5)
+
+
+@pytest.mark.parametrize("offset", [-1, 0, 1])
+def test_return_on_a_search_chunk_boundary_reads_the_same_as_whole_frame_smoothing(offset):
+    """The bin before a crossing at the first bin of a search chunk is smoothed from real
+    pixels, not a replicated window edge (a crossing at gate + 256 read i0 wrong)."""
+    from core.detect import SEARCH_CHUNK_BINS
+    from core.messages import SonarFrame
+    rng = np.random.default_rng(4)
+    cfg = DetectorConfig()
+    n_bins, n_beams, bin_m = 1200, 64, 0.01
+    k0 = int(math.ceil((cfg.min_range_m - 0.0) / bin_m - 0.5))
+    img = rng.integers(0, 40, (n_bins, n_beams)).astype(np.uint8)
+    for j in range(n_beams):                  # a ramp up to a bright wall, per-beam jitter
+        k = k0 + SEARCH_CHUNK_BINS + offset + (j % 3) - 1
+        img[k - 3:k, j] = (60, 90, 110)
+        img[k:k + 20, j] = 220
+    f = SonarFrame(0.0, img, np.radians(np.linspace(-30, 30, n_beams)), 0.0, bin_m)
+    ref = _first_returns_smoothing_whole_frame(f, cfg)
+    assert len(ref) == n_beams
+    np.testing.assert_allclose(first_returns(f, cfg), ref, atol=1e-5)
 
 
 def test_ransac_finds_line_among_half_outliers_and_refits_by_tls():
