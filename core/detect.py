@@ -282,160 +282,222 @@ def _check_frame(frame: SonarFrame) -> None:
 
 
 def gaussian_kernel(k: int) -> np.ndarray:
-    """1-D Gaussian smoothing kernel of odd size k, shape (k, 1) float32, summing to 1, with
+    """1-D Gaussian smoothing kernel of odd size k, shape (k,) float32, summing to 1, with
     OpenCV's default sigma for that size, ``0.3 ((k - 1) / 2 - 1) + 0.8`` (1.4 px for 7).
 
-    Applied along range and across beams (``cv2.sepFilter2D``) it is the paper's k x k Gaussian;
-    ``cv2.sepFilter2D`` is about twice as fast as ``cv2.GaussianBlur`` on the small windows the
-    search smooths (it differs from GaussianBlur's fixed-point result by at most 1 level).
+    Applied along range and across beams it is the paper's k x k Gaussian (separable).
     """
-    return _GAUSS.setdefault(k, cv2.getGaussianKernel(k, 0).astype(np.float32))
+    return _GAUSS.setdefault(k, cv2.getGaussianKernel(k, 0).astype(np.float32).ravel())
 
 
 _GAUSS: dict[int, np.ndarray] = {}
-SEARCH_CHUNK_BINS = 256
-SEARCH_MERGE_GAP_BEAMS = 16
-SEARCH_MAX_BLOCKS = 4
+_ONE_TAP = np.ones(1, np.float32)
+_SEARCH_KERNELS: dict[tuple[int, int], Any] = {}
 
 
-@njit(cache=True, nogil=True)
-def _first_above(row, start, end, thr):
-    """First index in ``start..end`` of a uint8 row whose value is above ``thr`` (``end`` if
-    none): 64-byte blocks with no value above ``thr`` are skipped (a vectorised count), then
-    the block with the crossing is walked."""
-    c = start
-    while c + 64 <= end:
-        block = row[c:c + 64]
-        n = 0
-        for t in range(64):
-            n += block[t] > thr
-        if n:
-            break
-        c += 64
-    while c < end and row[c] <= thr:
-        c += 1
-    return c
+def _search_kernel(k_range: int, k_beam: int):
+    """The compiled first-return search for a ``k_range`` x ``k_beam`` separable kernel.
 
-
-@njit(cache=True, nogil=True)
-def _scan_window(win, lo, blo, a, b, b_lo, b_hi, thr, idx, i0, i1, open_, armed):
-    """Advance the first-return search of beams ``b_lo..b_hi`` over range bins ``a..b``.
-
-    Parameters
-    ----------
-    win : ndarray, shape (n, m), uint8
-        Smoothed beam-major window (one contiguous row per beam); row 0 is beam ``blo``,
-        column 0 is bin ``lo`` (``lo < a`` unless ``a == 0``: the bin before is there).
-    lo, blo, a, b, b_lo, b_hi : int
-    thr : int
-        A bin is a return when its value is above ``thr``.
-    idx, i0, i1, open_, armed : ndarray, shape (n_beams,)
-        Search state, updated in place: bin of the first return (-1), smoothed value of the
-        bin before it and at it, beam still searching, beam armed (a bin at or below the
-        threshold seen since the gate: at bin 0 a beam above the threshold is ring-down or
-        body return, and its return must first drop below).
+    The tap counts are compile-time constants of each specialisation (closure constants), so
+    the inner tap loops unroll and the loop across beams vectorises; numba caches each
+    specialisation on disk, so a size is compiled once per machine (about 4 s) and loaded
+    in well under a second after that. :class:`WallDetector` fetches its kernel when its
+    configuration is set, not on the first frame.
     """
-    for j in range(b_lo, b_hi):
-        if not open_[j]:
-            continue
-        row = win[j - blo]
-        c = a
-        if a == 0:
-            armed[j] = row[0 - lo] <= thr
-            c = 1
-        if not armed[j]:
-            while c < b and row[c - lo] > thr:
-                c += 1
-            if c == b:
+    key = (k_range, k_beam)
+    fn = _SEARCH_KERNELS.get(key)
+    if fn is not None:
+        return fn
+    K, KB = k_range, k_beam
+    HR, HB = K // 2, KB // 2
+    UHB = np.uint64(HB)
+
+    @njit(cache=True, nogil=True, fastmath=True, boundscheck=False)
+    def search(img, c0, c1, kr, kb, thr, idx, i0, i1):
+        # Index loops run over np.uint64 ranges: numba then drops its negative-index
+        # wraparound test and LLVM vectorises the loop across beams.
+        n = img.shape[0]
+        m = c1 - c0
+        uc0 = np.uint64(c0)
+        R = K + 1                                # ring slots: rows r - 1 - HR .. r + HR
+        ring = np.zeros((2 * R, m), np.float32)  # beam-smoothed rows, each at s and s + R
+        peak = np.zeros(2 * R, np.float32)       # their maxima over the open beams (bound)
+        pad = np.zeros(m + 2 * HB, np.float32)   # one source row as float, edges replicated
+        bufs = np.zeros((2, m), np.float32)      # smoothed rows r and r - 1
+        openf = np.ones(m, np.float32)           # beam still without a return
+        armed = np.zeros(m, np.uint8)            # a bin at or below the threshold seen
+        live = np.zeros(m, np.float32)           # open and armed: a crossing counts
+        lo, hi = 0, m                            # span of the open beams
+        n_open = m
+        n_unarmed = 0
+        wslot = 0                                # ring slot of the next beam-smoothed row
+        ci = 0
+        have_prev = False                        # bufs[1 - ci] holds smoothed row r - 1
+        # a row is skipped when sum_t kr[t] * peak[t] (>= every open beam's value) is this
+        # far below the threshold: far more than float32 rounding of either sum
+        cut = thr - 1e-3 * (1.0 + abs(thr))
+        for rr in range(-HR, n + HR):            # source row; smoothed row r = rr - HR
+            src = img[min(max(rr, 0), n - 1)]
+            a = max(lo - HB, 0)
+            b = min(hi + HB, m)
+            for c in range(np.uint64(a), np.uint64(b)):
+                pad[c + UHB] = np.float32(src[c + uc0])
+            if a == 0:
+                for t in range(HB):
+                    pad[t] = pad[HB]
+            if b == m:
+                for t in range(HB):
+                    pad[m + HB + t] = pad[m + HB - 1]
+            d1 = ring[wslot]
+            d2 = ring[wslot + R]
+            mx = np.int32(0)  # an integer max reduction vectorises, a float one does not
+            for j in range(np.uint64(lo), np.uint64(hi)):
+                acc = np.float32(0.0)
+                for t in range(KB):
+                    acc += kb[t] * pad[j + np.uint64(t)]
+                d1[j] = acc
+                d2[j] = acc
+                iv = np.int32(acc * openf[j])
+                mx = iv if iv > mx else mx
+            peak[wslot] = mx + 1.0                 # > the float maximum it truncates
+            peak[wslot + R] = mx + 1.0
+            wslot += 1
+            if wslot == R:
+                wslot = 0
+            r = rr - HR
+            if r < 0:
                 continue
-            armed[j] = True
-        c = _first_above(row, c - lo, b - lo, thr) + lo
-        if c < b:
-            idx[j] = c
-            i1[j] = row[c - lo]
-            i0[j] = row[c - 1 - lo]
-            open_[j] = False
+            base = r % R                          # slot of source row r - HR
+            bound = np.float32(0.0)
+            for t in range(K):
+                bound += kr[t] * peak[base + t]
+            if r > 0 and bound < cut:
+                # no open beam reaches the threshold in row r: nothing crosses, and every
+                # beam not yet armed is at or below the threshold, so it is armed now
+                if n_unarmed:
+                    for j in range(lo, hi):
+                        if openf[j] and not armed[j]:
+                            armed[j] = 1
+                            live[j] = 1.0
+                    n_unarmed = 0
+                have_prev = False
+                continue
+            W = ring[base:base + K]              # source rows r - HR .. r + HR, in order
+            cur = bufs[ci]
+            prev = bufs[1 - ci]
+            hits = np.float32(0.0)
+            for j in range(np.uint64(lo), np.uint64(hi)):
+                acc = np.float32(0.0)
+                for t in range(K):
+                    acc += kr[t] * W[t, j]
+                cur[j] = acc
+                hits += live[j] if acc > thr else np.float32(0.0)
+            if r == 0:
+                for j in range(m):
+                    if cur[j] <= thr:
+                        armed[j] = 1
+                        live[j] = 1.0
+                    else:
+                        n_unarmed += 1
+            else:
+                if hits > 0.0:
+                    pb = base - 1 if base > 0 else R - 1
+                    Wp = ring[pb:pb + K]         # source rows of smoothed row r - 1
+                    for j in range(lo, hi):
+                        if live[j] and cur[j] > thr:
+                            idx[j] = r
+                            if have_prev:
+                                i0[j] = prev[j]
+                            else:
+                                acc = np.float32(0.0)
+                                for t in range(K):
+                                    acc += kr[t] * Wp[t, j]
+                                i0[j] = acc
+                            i1[j] = cur[j]
+                            openf[j] = 0.0
+                            live[j] = 0.0
+                            n_open -= 1
+                    if n_open == 0:
+                        break
+                    while not openf[lo]:
+                        lo += 1
+                    while not openf[hi - 1]:
+                        hi -= 1
+                if n_unarmed:
+                    for j in range(lo, hi):
+                        if openf[j] and not armed[j] and cur[j] <= thr:
+                            armed[j] = 1
+                            live[j] = 1.0
+                            n_unarmed -= 1
+            have_prev = True
+            ci = 1 - ci
+
+    _SEARCH_KERNELS[key] = search
+    return search
 
 
-def _first_crossings(range_major: np.ndarray, cfg: DetectorConfig
-                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """First bin above the threshold in each beam (column) of a range-major image, smoothed.
+def _kernels(cfg: DetectorConfig) -> tuple[np.ndarray, np.ndarray]:
+    """(along range, across beams) 1-D smoothing kernels of a config, float32."""
+    if not cfg.smooth_px:
+        return _ONE_TAP, _ONE_TAP
+    g = gaussian_kernel(cfg.smooth_px)
+    return g, (g if cfg.smooth_mode == "2d" else _ONE_TAP)
 
-    Each window is transposed to beam-major (a contiguous row per beam: ``cv2.sepFilter2D``
-    is fastest on long rows, and the search walks each row) only when the search reaches
-    it. The search walks outwards in range in chunks (``SEARCH_CHUNK_BINS`` bins, doubling)
-    and smooths only the chunk (plus the kernel's half-width on each side, so the values are
-    exactly those of smoothing the whole image) over the blocks of adjacent beams that have
-    no return yet: it stops as soon as every beam has one. Cost therefore scales with the
-    range of the farthest first return, not the frame's size. The walk along each beam is
-    compiled (:func:`_scan_window`). A beam whose gated range starts above the threshold
-    (ring-down or the vehicle's own structure running past ``min_range_m``) only counts a
-    return after it has dropped below the threshold once.
+
+def _first_crossings(range_major: np.ndarray, cfg: DetectorConfig, c0: int = 0,
+                     c1: int | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """First bin above the threshold in beams (columns) ``c0..c1`` of a range-major image,
+    smoothed (the image's edges there are the crop's: columns outside are not read).
+
+    One compiled pass (:func:`_search_kernel`) walks the image outwards in range a row at a
+    time: it smooths the row across beams into a ring of the last ``k`` rows, smooths along
+    range from the ring, and tests the result against the threshold, only over the span of
+    beams that have no return yet, and stops when every beam has one. Cost therefore scales
+    with the range of the farthest first return, and the working set (a few rows) stays in
+    the first-level cache. Values are exactly those of smoothing the whole image with a
+    replicated border (float32, not rounded). A beam whose gated range starts above the
+    threshold (ring-down or the vehicle's own structure running past ``min_range_m``) only
+    counts a return after it has dropped below the threshold once.
 
     Parameters
     ----------
-    range_major : ndarray, shape (n_bins, n_beams), uint8 (rows may be strided)
+    range_major : ndarray, shape (n_bins, n_beams), uint8
     cfg : DetectorConfig  (smooth_px, smooth_mode, threshold)
+    c0, c1 : int
+        Columns searched (default all).
 
     Returns
     -------
-    idx : ndarray (n_beams,) int64   bin of the first crossing, -1 if none
-    i0, i1 : ndarray (n_beams,) float64   smoothed intensity of the bin before and at idx
+    idx : ndarray (c1 - c0,) int64   bin of the first crossing, -1 if none
+    i0, i1 : ndarray (c1 - c0,) float64   smoothed intensity of the bin before and at idx
     """
-    nbin, nbeam = range_major.shape
-    k = cfg.smooth_px
-    half = k // 2
-    if k:
-        kx = gaussian_kernel(k)                                   # along range
-        ky = kx if cfg.smooth_mode == "2d" else np.ones((1, 1), np.float32)  # across beams
-    thr = int(math.floor(cfg.threshold))  # integer I: I > thr <=> I > floor(thr)
+    img = np.ascontiguousarray(range_major)  # one compiled layout; a no-op for a C frame
+    c1 = img.shape[1] if c1 is None else c1
+    if not 0 <= c0 < c1 <= img.shape[1] or img.shape[0] < 1:
+        raise ValueError(f"columns {c0}..{c1} of an image of shape {img.shape}")
+    nbeam = c1 - c0
+    kr, kb = _kernels(cfg)
     idx = np.full(nbeam, -1, np.int64)
     i0 = np.zeros(nbeam)
     i1 = np.zeros(nbeam)
-    open_ = np.ones(nbeam, np.bool_)
-    armed = np.zeros(nbeam, np.bool_)
-    runs = [(0, nbeam)]  # contiguous blocks of beams still without a return
-    a = 0
-    margin = half + 1  # the bin before a crossing at a is smoothed too: a - 1 - half
-    chunk = SEARCH_CHUNK_BINS
-    while a < nbin:
-        b = min(nbin, a + chunk)
-        if nbin - b < chunk:  # no short last chunk: one call instead of two
-            b = nbin
-        chunk *= 2  # few, growing chunks: per-call overhead stays small on long ranges
-        lo, hi = max(0, a - margin), min(nbin, b + half)
-        for b_lo, b_hi in runs:
-            blo, bhi = max(0, b_lo - half), min(nbeam, b_hi + half)
-            # beam-major window (one contiguous row per beam), transposed only as needed
-            win = cv2.transpose(range_major[lo:hi, blo:bhi])
-            if k:
-                win = cv2.sepFilter2D(win, -1, kx, ky, borderType=cv2.BORDER_REPLICATE)
-            _scan_window(win, lo, blo, a, b, b_lo, b_hi, thr, idx, i0, i1, open_, armed)
-        still = np.flatnonzero(open_)
-        if still.size == 0:
-            break
-        # split the open beams into a few blocks at their widest gaps (each block costs a
-        # cv2 call; smoothing a few finished beams again is cheaper than more calls)
-        gaps = np.diff(still)
-        cut = np.flatnonzero(gaps > max(2 * half + 1, SEARCH_MERGE_GAP_BEAMS))
-        if cut.size > SEARCH_MAX_BLOCKS - 1:
-            cut = np.sort(cut[np.argsort(gaps[cut])[-(SEARCH_MAX_BLOCKS - 1):]])
-        starts = np.concatenate(([still[0]], still[cut + 1]))
-        ends = np.concatenate((still[cut], [still[-1]])) + 1
-        runs = list(zip(starts.tolist(), ends.tolist()))
-        a = b
+    _search_kernel(kr.size, kb.size)(img, c0, c1, kr, kb, float(cfg.threshold), idx, i0, i1)
     return idx, i0, i1
+
+
+def _warm_search(cfg: DetectorConfig) -> None:
+    """Compile, or load from numba's cache, the search kernel ``cfg`` uses."""
+    _first_crossings(np.zeros((2, 1), np.uint8), cfg)
 
 
 def first_returns(frame: SonarFrame, cfg: DetectorConfig) -> np.ndarray:
     """Leading edge of the first return above the threshold in each beam, as (X, Y) points.
 
-    Smoothing (:func:`gaussian_kernel`, separable, ``cv2.sepFilter2D``) runs on the gated,
-    beam-limited crop of the frame,
-    transposed to beam-major so that the first-return search is a contiguous ``argmax`` per
-    beam. The range of a return is the linear interpolation of the threshold crossing between
-    the last bin below and the first bin above it (sub-bin), converted to Cartesian with the
-    beam's own bearing: ``X = r cos b`` (forward), ``Y = r sin b`` (starboard).
+    Smoothing (:func:`gaussian_kernel`, separable) of the gated, beam-limited crop of the
+    frame and the search for the first bin above the threshold are one compiled pass that
+    stops at the farthest first return (:func:`_first_crossings`). The range of a return is
+    the linear interpolation of the threshold crossing between the last bin below and the
+    first bin above it (sub-bin), converted to Cartesian with the beam's own bearing:
+    ``X = r cos b`` (forward), ``Y = r sin b`` (starboard).
 
     Parameters
     ----------
@@ -463,10 +525,7 @@ def first_returns(frame: SonarFrame, cfg: DetectorConfig) -> np.ndarray:
         c0, c1 = 0, n_beams
     if k1 - k0 < 1 or c1 - c0 < 1:
         return np.zeros((0, 2), np.float32)
-    crop = img[k0:k1, c0:c1]
-    if crop.strides[1] != 1:  # cv2 needs contiguous rows; a gated crop of a C array has them
-        crop = np.ascontiguousarray(crop)
-    idx, i0, i1 = _first_crossings(crop, cfg)
+    idx, i0, i1 = _first_crossings(img[k0:k1], cfg, c0, c1)
     rows = np.flatnonzero(idx >= 0)
     idx, i0, i1 = idx[rows], i0[rows], i1[rows]
     thr = cfg.threshold
@@ -737,6 +796,7 @@ class WallDetector:
         if not isinstance(self._config, DetectorConfig):
             raise ValueError(f"config: expected a DetectorConfig, got {type(config).__name__}")
         self._rng = np.random.default_rng(self._config.seed)
+        _warm_search(self._config)
         self._last: WallFix | None = None
         self._jumps: list[tuple[float, float]] = []
 
@@ -765,6 +825,7 @@ class WallDetector:
         Returns the new config.
         """
         new = self._config.replace(**changes)
+        _warm_search(new)  # a new smoothing size compiles (or loads) here, not on a frame
         if new.seed != self._config.seed:
             self._rng = np.random.default_rng(new.seed)
         self._config = new

@@ -249,14 +249,21 @@ def test_ring_down_past_the_gate_is_not_taken_for_the_wall():
 
 # ------------------------------------------------------------------------------ internals
 def _first_returns_smoothing_whole_frame(f, cfg):
-    """Reference for the chunked search: smooth the whole gated frame at once, then scan."""
+    """Reference for the streaming search: smooth the whole gated, beam-limited crop at once
+    (cv2, float32, replicated border), then walk each beam."""
     k0 = int(math.ceil((cfg.min_range_m - f.range_start) / f.bin_m - 0.5))
-    g = cv2.getGaussianKernel(7, 0).astype(np.float32)     # the whole gated frame at once
-    sm = cv2.sepFilter2D(f.image[k0:], -1, g, g, borderType=cv2.BORDER_REPLICATE)
-    mask = sm > int(cfg.threshold)
+    cols = np.arange(f.n_beams)
+    if cfg.beam_limit_deg is not None:
+        cols = np.flatnonzero(np.abs(f.bearings) <= math.radians(cfg.beam_limit_deg) + 1e-12)
+    one = np.ones((1, 1), np.float32)
+    g = cv2.getGaussianKernel(cfg.smooth_px, 0).astype(np.float32) if cfg.smooth_px else one
+    gb = g if cfg.smooth_mode == "2d" else one
+    crop = f.image[k0:, cols[0]:cols[-1] + 1].astype(np.float32)
+    sm = cv2.sepFilter2D(crop, cv2.CV_32F, gb, g, borderType=cv2.BORDER_REPLICATE)
+    mask = sm > cfg.threshold
     ref = []
-    for j in range(f.n_beams):
-        col = mask[:, j]
+    for jj, j in enumerate(cols):
+        col = mask[:, jj]
         start = 0
         if col[0]:                            # leading run from the gate is skipped
             below = np.flatnonzero(~col)
@@ -266,35 +273,41 @@ def _first_returns_smoothing_whole_frame(f, cfg):
         hit = np.flatnonzero(col[start:])
         if hit.size:
             k = start + hit[0]
-            i0, i1 = float(sm[k - 1, j]), float(sm[k, j])
+            i0, i1 = float(sm[k - 1, jj]), float(sm[k, jj])
             frac = min(1.0, max(0.0, (cfg.threshold - i0) / (i1 - i0)))
             rr = f.range_start + (k0 + k - 0.5 + frac) * f.bin_m
             ref.append((rr * math.cos(f.bearings[j]), rr * math.sin(f.bearings[j])))
-    return np.array(ref, np.float32)
+    return np.array(ref, np.float32).reshape(-1, 2)
 
 
-def test_chunked_first_return_search_equals_smoothing_the_whole_frame():
-    f = render(6.0, -35.0, seed=9)            # many beams with no return: a full-range search
-    cfg = DetectorConfig()
+@pytest.mark.parametrize("x, psi_deg, changes", [
+    (6.0, -35.0, {}),                          # many beams with no return: a full-range search
+    (2.5, 0.0, {}),
+    (4.0, 25.0, {"smooth_mode": "range"}),
+    (4.0, 25.0, {"smooth_px": 0, "threshold": 130.0}),
+    (4.0, -10.0, {"smooth_px": 3}),
+    (4.0, -10.0, {"smooth_px": 11, "threshold": 100.5}),
+    (3.0, 15.0, {"beam_limit_deg": 30.0}),     # the crop's edges are its own, not the frame's
+])
+def test_streaming_first_return_search_equals_smoothing_the_whole_frame(x, psi_deg, changes):
+    f = render(x, psi_deg, seed=9)
+    cfg = DetectorConfig(**changes)
     ref = _first_returns_smoothing_whole_frame(f, cfg)
-    assert 30 < len(ref) < f.n_beams
-    np.testing.assert_allclose(first_returns(f, cfg), ref, atol=1e-5)
+    assert 30 < len(ref) <= f.n_beams
+    np.testing.assert_allclose(first_returns(f, cfg), ref, atol=2e-5)
 
 
-@pytest.mark.parametrize("offset", [-1, 0, 1])
-def test_return_on_a_search_chunk_boundary_reads_the_same_as_whole_frame_smoothing(offset):
-    """The bin before a crossing at the first bin of a search chunk is smoothed from real
-    pixels, not a replicated window edge (a crossing at gate + 256 read i0 wrong)."""
-    from core.detect import SEARCH_CHUNK_BINS
-    from core.messages import SonarFrame
+def test_crossing_after_rows_skipped_by_the_bound_reads_the_bin_before_it():
+    """Rows whose bound is under the threshold are not smoothed along range. A sharp step
+    from 0-40 to 220 at bin k leaves the bound of bin k - 1 near 0.64 x 40 + 0.36 x 220 = 106,
+    under 115, while bin k reads about 150: the crossing's bin before is rebuilt from the
+    ring, and must read as whole-frame smoothing does."""
     rng = np.random.default_rng(4)
     cfg = DetectorConfig()
     n_bins, n_beams, bin_m = 1200, 64, 0.01
-    k0 = int(math.ceil((cfg.min_range_m - 0.0) / bin_m - 0.5))
     img = rng.integers(0, 40, (n_bins, n_beams)).astype(np.uint8)
-    for j in range(n_beams):                  # a ramp up to a bright wall, per-beam jitter
-        k = k0 + SEARCH_CHUNK_BINS + offset + (j % 3) - 1
-        img[k - 3:k, j] = (60, 90, 110)
+    for j in range(n_beams):                  # a sharp wall edge, per-beam jitter
+        k = 500 + (j % 5)
         img[k:k + 20, j] = 220
     f = SonarFrame(0.0, img, np.radians(np.linspace(-30, 30, n_beams)), 0.0, bin_m)
     ref = _first_returns_smoothing_whole_frame(f, cfg)
