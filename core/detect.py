@@ -292,148 +292,150 @@ def gaussian_kernel(k: int) -> np.ndarray:
 
 _GAUSS: dict[int, np.ndarray] = {}
 _ONE_TAP = np.ones(1, np.float32)
-_SEARCH_KERNELS: dict[tuple[int, int], Any] = {}
 
 
-def _search_kernel(k_range: int, k_beam: int):
-    """The compiled first-return search for a ``k_range`` x ``k_beam`` separable kernel.
+@njit(cache=True, nogil=True, fastmath=True, boundscheck=False)
+def _search(img, c0, c1, kr, kb, thr, idx, i0, i1):
+    """Smooth and search beams ``c0..c1`` of a range-major image, a row at a time (see
+    :func:`_first_crossings`); results into ``idx``, ``i0``, ``i1`` (one per beam).
 
-    The tap counts are compile-time constants of each specialisation (closure constants), so
-    the inner tap loops unroll and the loop across beams vectorises; numba caches each
-    specialisation on disk, so a size is compiled once per machine (about 4 s) and loaded
-    in well under a second after that. :class:`WallDetector` fetches its kernel when its
-    configuration is set, not on the first frame.
+    Loops run over 1-D slices indexed from 0, so that LLVM vectorises them across beams; the
+    kernels are symmetric (a Gaussian), so each pass adds a pair of taps.
     """
-    key = (k_range, k_beam)
-    fn = _SEARCH_KERNELS.get(key)
-    if fn is not None:
-        return fn
-    K, KB = k_range, k_beam
+    K, KB = kr.size, kb.size
     HR, HB = K // 2, KB // 2
-    UHB = np.uint64(HB)
-
-    @njit(cache=True, nogil=True, fastmath=True, boundscheck=False)
-    def search(img, c0, c1, kr, kb, thr, idx, i0, i1):
-        # Index loops run over np.uint64 ranges: numba then drops its negative-index
-        # wraparound test and LLVM vectorises the loop across beams.
-        n = img.shape[0]
-        m = c1 - c0
-        uc0 = np.uint64(c0)
-        R = K + 1                                # ring slots: rows r - 1 - HR .. r + HR
-        ring = np.zeros((2 * R, m), np.float32)  # beam-smoothed rows, each at s and s + R
-        peak = np.zeros(2 * R, np.float32)       # their maxima over the open beams (bound)
-        pad = np.zeros(m + 2 * HB, np.float32)   # one source row as float, edges replicated
-        bufs = np.zeros((2, m), np.float32)      # smoothed rows r and r - 1
-        openf = np.ones(m, np.float32)           # beam still without a return
-        armed = np.zeros(m, np.uint8)            # a bin at or below the threshold seen
-        live = np.zeros(m, np.float32)           # open and armed: a crossing counts
-        lo, hi = 0, m                            # span of the open beams
-        n_open = m
-        n_unarmed = 0
-        wslot = 0                                # ring slot of the next beam-smoothed row
-        ci = 0
-        have_prev = False                        # bufs[1 - ci] holds smoothed row r - 1
-        # a row is skipped when sum_t kr[t] * peak[t] (>= every open beam's value) is this
-        # far below the threshold: far more than float32 rounding of either sum
-        cut = thr - 1e-3 * (1.0 + abs(thr))
-        for rr in range(-HR, n + HR):            # source row; smoothed row r = rr - HR
-            src = img[min(max(rr, 0), n - 1)]
-            a = max(lo - HB, 0)
-            b = min(hi + HB, m)
-            for c in range(np.uint64(a), np.uint64(b)):
-                pad[c + UHB] = np.float32(src[c + uc0])
-            if a == 0:
-                for t in range(HB):
-                    pad[t] = pad[HB]
-            if b == m:
-                for t in range(HB):
-                    pad[m + HB + t] = pad[m + HB - 1]
-            d1 = ring[wslot]
-            d2 = ring[wslot + R]
-            mx = np.int32(0)  # an integer max reduction vectorises, a float one does not
-            for j in range(np.uint64(lo), np.uint64(hi)):
-                acc = np.float32(0.0)
-                for t in range(KB):
-                    acc += kb[t] * pad[j + np.uint64(t)]
-                d1[j] = acc
-                d2[j] = acc
-                iv = np.int32(acc * openf[j])
-                mx = iv if iv > mx else mx
-            peak[wslot] = mx + 1.0                 # > the float maximum it truncates
-            peak[wslot + R] = mx + 1.0
-            wslot += 1
-            if wslot == R:
-                wslot = 0
-            r = rr - HR
-            if r < 0:
-                continue
-            base = r % R                          # slot of source row r - HR
-            bound = np.float32(0.0)
-            for t in range(K):
-                bound += kr[t] * peak[base + t]
-            if r > 0 and bound < cut:
-                # no open beam reaches the threshold in row r: nothing crosses, and every
-                # beam not yet armed is at or below the threshold, so it is armed now
-                if n_unarmed:
-                    for j in range(lo, hi):
-                        if openf[j] and not armed[j]:
-                            armed[j] = 1
-                            live[j] = 1.0
-                    n_unarmed = 0
-                have_prev = False
-                continue
-            W = ring[base:base + K]              # source rows r - HR .. r + HR, in order
-            cur = bufs[ci]
-            prev = bufs[1 - ci]
-            hits = np.float32(0.0)
-            for j in range(np.uint64(lo), np.uint64(hi)):
-                acc = np.float32(0.0)
-                for t in range(K):
-                    acc += kr[t] * W[t, j]
-                cur[j] = acc
-                hits += live[j] if acc > thr else np.float32(0.0)
-            if r == 0:
-                for j in range(m):
-                    if cur[j] <= thr:
+    n = img.shape[0]
+    m = c1 - c0
+    R = K + 1                                # ring slots: source rows r - 1 - HR .. r + HR
+    ring = np.zeros((2 * R, m), np.float32)  # beam-smoothed rows, each at slot s and s + R
+    peak = np.zeros(2 * R, np.float32)       # their maxima over the open beams, likewise
+    pad = np.zeros(m + 2 * HB, np.float32)   # one source row as float, edges replicated
+    bufs = np.zeros((2, m), np.float32)      # smoothed rows r and r - 1
+    openf = np.ones(m, np.float32)           # beam still without a return
+    armed = np.zeros(m, np.uint8)            # a bin at or below the threshold seen
+    live = np.zeros(m, np.float32)           # open and armed: a crossing counts
+    lo, hi = 0, m                            # span of the open beams
+    n_open = m
+    n_unarmed = 0
+    wslot = 0                                # ring slot of the next beam-smoothed row
+    ci = 0
+    have_prev = False                        # bufs[1 - ci] holds smoothed row r - 1
+    # a row is skipped when its bound is this far under the threshold: far more than the
+    # float32 rounding of either sum
+    cut = thr - 1e-3 * (1.0 + abs(thr))
+    for rr in range(-HR, n + HR):            # source row; smoothed row r = rr - HR
+        src = img[min(max(rr, 0), n - 1)]
+        a = max(lo - HB, 0)
+        b = min(hi + HB, m)
+        pv = pad[a + HB:b + HB]
+        sv = src[c0 + a:c0 + b]
+        for c in range(b - a):
+            pv[c] = np.float32(sv[c])
+        if a == 0:
+            for t in range(HB):
+                pad[t] = pad[HB]
+        if b == m:
+            for t in range(HB):
+                pad[m + HB + t] = pad[m + HB - 1]
+        # across beams, over the span of the open beams
+        L = hi - lo
+        d1 = ring[wslot][lo:hi]
+        d2 = ring[wslot + R][lo:hi]
+        pc = pad[lo + HB:hi + HB]
+        w = kb[HB]
+        for j in range(L):
+            d1[j] = w * pc[j]
+        for t in range(1, HB + 1):
+            pl = pad[lo + HB - t:hi + HB - t]
+            pr = pad[lo + HB + t:hi + HB + t]
+            w = kb[HB + t]
+            for j in range(L):
+                d1[j] += w * (pl[j] + pr[j])
+        of = openf[lo:hi]
+        mx = np.int32(0)  # an integer max reduction vectorises, a float one does not
+        for j in range(L):
+            d2[j] = d1[j]
+            iv = np.int32(d1[j] * of[j])
+            mx = iv if iv > mx else mx
+        peak[wslot] = mx + 1.0                # > the float maximum it truncates
+        peak[wslot + R] = mx + 1.0
+        wslot += 1
+        if wslot == R:
+            wslot = 0
+        r = rr - HR
+        if r < 0:
+            continue
+        base = r % R                          # slot of source row r - HR
+        bound = np.float32(0.0)               # >= every open beam's smoothed value in row r
+        for t in range(K):
+            bound += kr[t] * peak[base + t]
+        if r > 0 and bound < cut:
+            # nothing crosses in row r, and every beam not yet armed is at or below the
+            # threshold, so it is armed now
+            if n_unarmed:
+                for j in range(lo, hi):
+                    if openf[j] and not armed[j]:
                         armed[j] = 1
                         live[j] = 1.0
-                    else:
-                        n_unarmed += 1
-            else:
-                if hits > 0.0:
-                    pb = base - 1 if base > 0 else R - 1
-                    Wp = ring[pb:pb + K]         # source rows of smoothed row r - 1
-                    for j in range(lo, hi):
-                        if live[j] and cur[j] > thr:
-                            idx[j] = r
-                            if have_prev:
-                                i0[j] = prev[j]
-                            else:
-                                acc = np.float32(0.0)
-                                for t in range(K):
-                                    acc += kr[t] * Wp[t, j]
-                                i0[j] = acc
-                            i1[j] = cur[j]
-                            openf[j] = 0.0
-                            live[j] = 0.0
-                            n_open -= 1
-                    if n_open == 0:
-                        break
-                    while not openf[lo]:
-                        lo += 1
-                    while not openf[hi - 1]:
-                        hi -= 1
-                if n_unarmed:
-                    for j in range(lo, hi):
-                        if openf[j] and not armed[j] and cur[j] <= thr:
-                            armed[j] = 1
-                            live[j] = 1.0
-                            n_unarmed -= 1
-            have_prev = True
-            ci = 1 - ci
-
-    _SEARCH_KERNELS[key] = search
-    return search
+                n_unarmed = 0
+            have_prev = False
+            continue
+        # along range, from the ring: source rows r - HR .. r + HR are slots base ..
+        cur = bufs[ci]
+        prev = bufs[1 - ci]
+        c = cur[lo:hi]
+        q = ring[base + HR][lo:hi]
+        w = kr[HR]
+        for j in range(L):
+            c[j] = w * q[j]
+        for t in range(1, HR + 1):
+            ql = ring[base + HR - t][lo:hi]
+            qr = ring[base + HR + t][lo:hi]
+            w = kr[HR + t]
+            for j in range(L):
+                c[j] += w * (ql[j] + qr[j])
+        lv = live[lo:hi]
+        hits = np.float32(0.0)
+        for j in range(L):
+            hits += lv[j] if c[j] > thr else np.float32(0.0)
+        if r == 0:
+            for j in range(m):
+                if cur[j] <= thr:
+                    armed[j] = 1
+                    live[j] = 1.0
+                else:
+                    n_unarmed += 1
+        else:
+            if hits > 0.0:
+                pb = base - 1 if base > 0 else R - 1  # first slot of smoothed row r - 1
+                for j in range(lo, hi):
+                    if live[j] and cur[j] > thr:
+                        idx[j] = r
+                        if have_prev:
+                            i0[j] = prev[j]
+                        else:                         # row r - 1 was skipped: rebuild it
+                            acc = np.float32(0.0)
+                            for t in range(K):
+                                acc += kr[t] * ring[pb + t, j]
+                            i0[j] = acc
+                        i1[j] = cur[j]
+                        openf[j] = 0.0
+                        live[j] = 0.0
+                        n_open -= 1
+                if n_open == 0:
+                    break
+                while not openf[lo]:
+                    lo += 1
+                while not openf[hi - 1]:
+                    hi -= 1
+            if n_unarmed:
+                for j in range(lo, hi):
+                    if openf[j] and not armed[j] and cur[j] <= thr:
+                        armed[j] = 1
+                        live[j] = 1.0
+                        n_unarmed -= 1
+        have_prev = True
+        ci = 1 - ci
 
 
 def _kernels(cfg: DetectorConfig) -> tuple[np.ndarray, np.ndarray]:
@@ -449,7 +451,7 @@ def _first_crossings(range_major: np.ndarray, cfg: DetectorConfig, c0: int = 0,
     """First bin above the threshold in beams (columns) ``c0..c1`` of a range-major image,
     smoothed (the image's edges there are the crop's: columns outside are not read).
 
-    One compiled pass (:func:`_search_kernel`) walks the image outwards in range a row at a
+    One compiled pass (:func:`_search`) walks the image outwards in range a row at a
     time: it smooths the row across beams into a ring of the last ``k`` rows, smooths along
     range from the ring, and tests the result against the threshold, only over the span of
     beams that have no return yet, and stops when every beam has one. Cost therefore scales
@@ -480,12 +482,12 @@ def _first_crossings(range_major: np.ndarray, cfg: DetectorConfig, c0: int = 0,
     idx = np.full(nbeam, -1, np.int64)
     i0 = np.zeros(nbeam)
     i1 = np.zeros(nbeam)
-    _search_kernel(kr.size, kb.size)(img, c0, c1, kr, kb, float(cfg.threshold), idx, i0, i1)
+    _search(img, c0, c1, kr, kb, float(cfg.threshold), idx, i0, i1)
     return idx, i0, i1
 
 
 def _warm_search(cfg: DetectorConfig) -> None:
-    """Compile, or load from numba's cache, the search kernel ``cfg`` uses."""
+    """Compile, or load from numba's cache, the search (one kernel for every config)."""
     _first_crossings(np.zeros((2, 1), np.uint8), cfg)
 
 
@@ -796,7 +798,7 @@ class WallDetector:
         if not isinstance(self._config, DetectorConfig):
             raise ValueError(f"config: expected a DetectorConfig, got {type(config).__name__}")
         self._rng = np.random.default_rng(self._config.seed)
-        _warm_search(self._config)
+        _warm_search(self._config)  # compiled (or loaded) now, not on the first frame
         self._last: WallFix | None = None
         self._jumps: list[tuple[float, float]] = []
 
@@ -825,7 +827,6 @@ class WallDetector:
         Returns the new config.
         """
         new = self._config.replace(**changes)
-        _warm_search(new)  # a new smoothing size compiles (or loads) here, not on a frame
         if new.seed != self._config.seed:
             self._rng = np.random.default_rng(new.seed)
         self._config = new
