@@ -518,6 +518,8 @@ class VehicleModel:
     ----------
     params : dict
         Vehicle parameters (keys of :data:`sim.params.DEFAULT_PARAMS`; validated).
+        ``thrust_gain`` is not used here: the command is the force the thrusters produce
+        (:class:`sim.simulator.Simulator` applies the gain before it).
     eta0, nu0 : array-like, shape (6,)
         Initial pose (NED m, rad) and body velocity (m/s, rad/s).
     dt : float or None
@@ -618,7 +620,8 @@ def _vec6(name: str, v) -> np.ndarray:
 
 def simulate_open_loop(params: dict, tau: Callable[[float], np.ndarray], duration: float,
                        dt: float | None = None) -> np.ndarray:
-    """Open-loop RK4 run of eqs. 1-5 from rest at the origin, no thruster lag or saturation.
+    """Open-loop RK4 run of eqs. 1-5 from rest at the origin, no thruster lag, saturation or
+    thrust gain (``tau`` is the produced force).
 
     Parameters
     ----------

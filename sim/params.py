@@ -1,13 +1,19 @@
 """Reference vehicle parameter set (VEHICLE.md §2): a Nessie-like hovering AUV.
 
-The keys are exactly those of ``shared/reference/pvs_nessie_openloop_40s.json`` ("params").
-Added-mass and damping entries are **positive magnitudes** (Fossen's -X_udot, -X_u, ...).
+The keys are those of ``shared/reference/pvs_nessie_openloop_40s.json`` ("params") plus
+:data:`SIM_ONLY_KEYS`, true-vehicle keys the reference run does not have (their defaults are
+neutral, so the reference set is complete without them). Added-mass and damping entries are **positive magnitudes** (Fossen's -X_udot, -X_u, ...).
 The set is an engineering estimate, not identified on Nessie VI (see VEHICLE.md).
 
 Units: SI. ``r_bg`` / ``r_bb`` are the CG / CB positions from the body origin CO (the centre
 of buoyancy), body frame, m. ``buoy_excess_N`` is B - W, N (positive: the vehicle floats up).
 ``tau_max`` are the actuator limits in surge, sway, heave (N) and yaw (N m).
 ``T_thr`` is the first-order thruster time constant, s (0 disables the lag).
+``thrust_gain`` (dimensionless, > 0, default 1) scales the thrust the vehicle actually produces
+on every actuated axis: produced = gain x the saturated (and lagged) command. It is applied by
+:class:`sim.simulator.Simulator` (the actuator model), not by :mod:`sim.dynamics`, whose
+``tau`` is the produced force; the controller's nominal model never sees it (VEHICLE.md §2.2
+sweeps it +-20 %).
 """
 from __future__ import annotations
 
@@ -47,7 +53,11 @@ DEFAULT_PARAMS: dict[str, Any] = {
     "Nrr": 9.0,
     "tau_max": (40.0, 20.0, 40.0, 8.0),
     "T_thr": 0.15,
+    "thrust_gain": 1.0,
 }
+
+#: Keys of :data:`DEFAULT_PARAMS` that are not in the reference JSON (true vehicle only).
+SIM_ONLY_KEYS: tuple[str, ...] = ("thrust_gain",)
 
 # key -> (vector length or None for a scalar, lower bound, lower bound strict?)
 _SPEC: dict[str, tuple[int | None, float | None, bool]] = {
@@ -66,6 +76,7 @@ _SPEC: dict[str, tuple[int | None, float | None, bool]] = {
         "Xuu", "Yvv", "Zww", "Kpp", "Mqq", "Nrr")},
     "tau_max": (4, 0.0, True),
     "T_thr": (None, 0.0, False),
+    "thrust_gain": (None, 0.0, True),
 }
 assert set(_SPEC) == set(DEFAULT_PARAMS)
 

@@ -119,7 +119,9 @@ class Simulator:
         Where wave kinematics are evaluated: "mean" (default, low-pass filtered position:
         the linear orbit) or "body" (instantaneous position: adds the Stokes drift).
     thrusters : ThrusterShape or None
-        Gain, deadband and forward/reverse asymmetry of the thrusters (None: ideal).
+        Gain, deadband and forward/reverse asymmetry of the thrusters (None: ideal). The
+        parameter ``thrust_gain`` multiplies its gain on every axis (:attr:`thrusters` holds
+        the product).
     hull_length_m : float or None
         If set, wave kinematics are averaged over this hull length (sin(kL/2)/(kL/2) per
         component, :meth:`sim.waves.WaveComponents.averaged_over`); None: a point body.
@@ -163,7 +165,11 @@ class Simulator:
         self._tau_max = np.asarray(self.params["tau_max"], dtype=float)
         if thrusters is not None and not isinstance(thrusters, ThrusterShape):
             raise ValueError(f"thrusters: expected ThrusterShape, got {type(thrusters).__name__}")
-        self.thrusters = thrusters or ThrusterShape()
+        thrusters = thrusters or ThrusterShape()
+        gain = float(self.params["thrust_gain"])
+        if gain != 1.0:  # the true vehicle's thrust gain (sim.params) on every actuated axis
+            thrusters = dataclasses.replace(thrusters, gain=tuple(g * gain for g in thrusters.gain))
+        self.thrusters = thrusters
         self._thr_ideal = self.thrusters.ideal
         self._tau_cmd = np.zeros(4)
         self._armed = False

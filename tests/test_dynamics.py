@@ -9,7 +9,7 @@ import pytest
 
 from sim import simulate_open_loop
 from sim import dynamics as dyn
-from sim.params import DEFAULT_PARAMS, SONAR_LEVER_ARM, make_params
+from sim.params import DEFAULT_PARAMS, SIM_ONLY_KEYS, SONAR_LEVER_ARM, make_params
 from sim.waves import medium, RegularWave
 
 
@@ -29,9 +29,11 @@ def reference(shared):
 
 
 # ---------------------------------------------------------------- parameters
-def test_default_params_have_exactly_the_reference_json_keys(reference):
+def test_default_params_have_exactly_the_reference_json_keys_plus_the_sim_only_ones(reference):
     params, _ = reference
-    assert set(DEFAULT_PARAMS) == set(params)
+    assert set(DEFAULT_PARAMS) == set(params) | set(SIM_ONLY_KEYS)
+    assert not set(SIM_ONLY_KEYS) & set(params)
+    assert DEFAULT_PARAMS["thrust_gain"] == 1.0      # neutral: the reference set is complete
     p = make_params(params)
     for k, v in params.items():
         assert np.allclose(p[k], v), k
