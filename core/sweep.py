@@ -489,7 +489,9 @@ def run_sweep(scenario: Any, cases: Sequence[Case], seeds: Sequence[int], bounds
     duration : float, optional
         Simulated seconds per run (default the scenario's).
     jobs : int
-        Worker processes (1: in this process).
+        Worker processes (1: in this process). The workers are spawned (not forked), so a
+        script that calls this with ``jobs > 1`` needs the ``if __name__ == "__main__":``
+        guard, as for any :mod:`multiprocessing` program; ``sonarservo sweep`` has it.
     progress : callable, optional
         ``progress(done, total, case, run)`` after each run.
 
