@@ -15,6 +15,7 @@ SUBCOMMANDS = {
     "core": ("core.server", "main", "run a core with no console, listening for consoles"),
     "vehicle": ("sim.virtual", "main", "run a virtual vehicle that speaks the real device protocols"),
     "decode": ("core.protocols.decode", "main", "decode a device recording to JSON lines"),
+    "export": ("core.export", "main", "write a recording (run --record) as MCAP for Foxglove"),
 }
 
 

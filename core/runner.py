@@ -1,6 +1,7 @@
 """``sonarservo run``: a scenario headless, in lockstep simulation, scored on the TRUE state.
 
     sonarservo run SCENARIO [--seed N] [--duration S] [--json PATH|-] [--csv PATH] [--record PATH]
+                            [--mcap PATH]
 
 SCENARIO is a built-in name (``paper-calm``, ``paper-waves``) or a TOML file
 (:mod:`sim.scenario`). The engine is armed at t = 0 and runs at its control rate; the
@@ -8,6 +9,9 @@ simulator advances one control period per tick. Metrics use the simulator's true
 the estimate) from ``settle_s`` on: errors of the sonar-to-wall distance x, the wall-relative
 yaw psi, the depth z of CO, and the along-wall velocity of the sonar point (1 s moving
 averages for ``eydot``), each against the setpoint in force at that time.
+
+``--record`` writes the :mod:`core.recorder` log, each fix with its first-return points;
+``--mcap`` exports that recording for Foxglove at the end of the run (:mod:`core.export`).
 """
 from __future__ import annotations
 
@@ -15,8 +19,11 @@ import argparse
 import csv
 import json
 import math
+import os
 import sys
+import tempfile
 import time
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -66,13 +73,42 @@ def _moving_average(a: np.ndarray, n: int) -> np.ndarray:
     return (c[n:] - c[:-n]) / n
 
 
+class _RunRecorder:
+    """The run's recorders as one, each ``fix`` record with the points it was fitted to.
+
+    The engine records a fix's fit (x, psi, inliers, ...) but not its first returns; they are
+    added here from ``engine.last_fix`` (set just before the engine records the fix), as
+    ``points`` ([X forward, Y starboard], m, to 0.1 mm) and ``points_inlier``.
+    """
+
+    def __init__(self, recorders: list) -> None:
+        self.recorders = recorders
+        self.engine: Any = None
+
+    def write(self, kind: str, t: float, payload: dict | None = None) -> None:
+        if kind == "fix" and payload is not None and self.engine is not None:
+            fix = self.engine.last_fix
+            if fix is not None and payload.get("t") == float(fix.t):
+                payload = {**payload, "points": np.round(fix.points.astype(np.float64), 4),
+                           "points_inlier": fix.inlier_mask}
+        for rec in self.recorders:
+            rec.write(kind, t, payload)
+
+    def close(self) -> None:
+        for rec in self.recorders:
+            rec.close()
+
+
 def run_scenario(scenario: Any, seed: int | None = None, duration: float | None = None,
                  record: str | None = None, keep_series: bool = True,
-                 defaults_file: str | None = None) -> dict:
+                 defaults_file: str | None = None, mcap: str | None = None) -> dict:
     """Run one scenario in lockstep and score it.
 
     ``defaults_file``: an operator defaults file (:mod:`core.defaults`) whose setpoint, gains
     and detector values override the scenario's; the summary names it (``defaults_file``).
+    ``record``: the JSON-lines log (``"-"`` = stdout). ``mcap``: that log exported for Foxglove
+    at the end (:func:`core.export.export_recording`; through a temporary recording when
+    ``record`` is None or stdout).
 
     Returns
     -------
@@ -80,6 +116,25 @@ def run_scenario(scenario: Any, seed: int | None = None, duration: float | None 
         ``summary`` (the JSON metrics) and, if ``keep_series``, ``series`` (an array with
         the :data:`CSV_COLUMNS` except ``mode``, one row per tick) and ``modes``.
     """
+    if mcap is None:
+        return _run(scenario, seed, duration, record, keep_series, defaults_file, None)
+    from core.export import export_recording
+    if record is not None and record != "-":
+        out = _run(scenario, seed, duration, record, keep_series, defaults_file, None)
+        export_recording(record, mcap)
+        return out
+    fd, tmp = tempfile.mkstemp(prefix=".sonarservo-run-", suffix=".jsonl")
+    os.close(fd)
+    try:
+        out = _run(scenario, seed, duration, record, keep_series, defaults_file, tmp)
+        export_recording(tmp, mcap, source="")
+    finally:
+        os.unlink(tmp)
+    return out
+
+
+def _run(scenario: Any, seed: int | None, duration: float | None, record: str | None,
+         keep_series: bool, defaults_file: str | None, extra_record: str | None) -> dict:
     from core.clock import run_lockstep
     from core.engine import Engine
     from core.recorder import Recorder
@@ -102,9 +157,10 @@ def run_scenario(scenario: Any, seed: int | None = None, duration: float | None 
         x, psi, z, _ = true_wall_state(simulator.eta, simulator.nu, wall)
         return {"x": x, "psi_deg": math.degrees(psi), "z": z}
 
-    rec = Recorder(record) if record else None
+    rec = _RunRecorder([Recorder(p) for p in (record, extra_record) if p]) if record or extra_record else None
     engine = Engine(link, cfg, truth=truth, recorder=rec)
     if rec is not None:
+        rec.engine = engine
         rec.write("header", 0.0, {"scenario": sc.name, "source": sc.source, "seed": seed,
                                   "duration_s": dur, "settle_s": settle})
     ack = engine.command({"op": "arm"})
@@ -240,6 +296,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", metavar="PATH|-", default=None, help="write the metrics as JSON ('-' = stdout)")
     ap.add_argument("--csv", metavar="PATH", default=None, help="write the time series as CSV")
     ap.add_argument("--record", metavar="PATH", default=None, help="record everything to a JSON-lines log")
+    ap.add_argument("--mcap", metavar="PATH", default=None,
+                    help="write the recording as MCAP for Foxglove at the end (as sonarservo export)")
     ap.add_argument("--defaults", metavar="FILE", default=None,
                     help="operator defaults file saved by the console (default: $SONARSERVO_DEFAULTS, "
                          "else ~/.config/sonarservo/defaults.toml, when it exists)")
@@ -258,8 +316,12 @@ def main(argv: list[str] | None = None) -> int:
         sc = load_scenario(args.scenario)
         if args.seed is not None and args.seed < 0:
             raise ValueError(f"--seed: {args.seed} must be >= 0")
+        if args.mcap is not None and not (Path(args.mcap).parent.is_dir() and not Path(args.mcap).is_dir()):
+            raise ValueError(f"--mcap: cannot write {args.mcap!r}")
+        if args.mcap is not None and args.record and Path(args.mcap).resolve() == Path(args.record).resolve():
+            raise ValueError("--mcap: the same file as --record")
         res = run_scenario(sc, args.seed, args.duration, args.record, keep_series=args.csv is not None,
-                           defaults_file=dfile)
+                           defaults_file=dfile, mcap=args.mcap)
         if args.csv:
             write_csv(args.csv, res["series"], res["modes"])
     except (ScenarioError, ValueError) as exc:
