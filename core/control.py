@@ -90,7 +90,20 @@ GAIN_BOUNDS: dict[str, tuple[float, float]] = {
     "kv": (0.0, 500.0),   # N s/m
     "kw": (0.0, 500.0),   # N s/m
     "kr": (0.0, 100.0),   # N m s/rad
+    # integral action (not in the paper; 0 = off, the paper's controller): N/(m s) on the
+    # time integral of e_x and e_z (m s) and N/m on that of the along-wall speed error (m)
+    "ki_x": (0.0, 50.0),
+    "ki_y": (0.0, 50.0),
+    "ki_z": (0.0, 50.0),
 }
+#: gains that may be 0 (integral action off); the paper's gains must be positive (Thm 1)
+ZERO_ALLOWED = frozenset({"ki_x", "ki_y", "ki_z"})
+
+#: integral action: the integrators run only while the error is inside this band (distance m,
+#: along-wall speed m/s, depth m), so that the approach to the wall does not wind them up ...
+INTEGRAL_BAND = (0.3, 0.05, 0.2)
+#: ... and each integral force is clipped to this fraction of its axis' actuator limit
+INTEGRAL_LIMIT_FRACTION = 0.25
 
 
 #: the paper's §III gains as printed (no units given)
@@ -119,6 +132,15 @@ class Gains:
         Velocity-error gains of eq. 8 in surge, sway, heave, N s/m, each in (0, 500].
     kr : float
         Yaw-rate error gain of eq. 8, N m s/rad, in (0, 100].
+    ki_x, ki_z : float
+        Integral action on the distance and depth errors, N/(m s), in [0, 50]; 0 = off.
+    ki_y : float
+        Integral action on the along-wall speed error, N/m, in [0, 50]; 0 = off.
+        Not in the paper (its eq. 8 has none): without it a buoyancy or thrust bias, or a
+        damping mismatch, leaves a steady error (0.6 N of buoyancy breaks the 3 cm depth
+        bound; README "Robustness sweeps"). Defaults: integral times of about 8-10 s against
+        the loops' stiffness (depth ~23 N/m: ki_z 3; distance ~22 N/m: ki_x 2) and a critically
+        damped along-wall loop (ki_y = (kv + Yv)^2 / (4 m_y) ~ 2 N/m). See :class:`WallFollower`.
     """
 
     kx: float = 0.7
@@ -128,11 +150,15 @@ class Gains:
     kv: float = 10.0
     kw: float = 20.0
     kr: float = 4.0
+    ki_x: float = 2.0
+    ki_y: float = 2.0
+    ki_z: float = 3.0
 
     def __post_init__(self) -> None:
         for f in fields(self):
             lo, hi = GAIN_BOUNDS[f.name]
-            object.__setattr__(self, f.name, _bounded(f.name, getattr(self, f.name), lo, hi, lo_open=True))
+            object.__setattr__(self, f.name, _bounded(f.name, getattr(self, f.name), lo, hi,
+                                                      lo_open=f.name not in ZERO_ALLOWED))
 
     def replace(self, **changes: Any) -> "Gains":
         """A copy with ``changes`` applied (validated as a whole; unknown keys rejected)."""
@@ -426,11 +452,13 @@ def _eq8(ud, vd, wd, rd, udd, vdd, wdd, rdd, n0, n1, n2, n3, n4, n5, phi, theta,
 
 
 @njit(cache=True)
-def _follow(x, psi, z, phi, theta, u, v, w, r, p, mp, out):
-    """One WallFollower tick, compiled: eq. 7, its derivative, the CO transfer, eq. 8 and
-    saturation. ``p`` = (x_d, psi_d, z_d, ydot_d, kx, kz, kpsi, ku, kv, kw, kr, l); writes
-    ``out`` (24,): tau (4), tau_raw (4), saturated (4, 0/1), nu_d (4), nu_d_dot (4),
-    e_x (distance, operator sign), e_psi, e_z, e_ydot."""
+def _follow(x, psi, z, phi, theta, u, v, w, r, p, mp, fi, out):
+    """One WallFollower tick, compiled: eq. 7, its derivative, the CO transfer, eq. 8, the
+    integral force and saturation. ``p`` = (x_d, psi_d, z_d, ydot_d, kx, kz, kpsi, ku, kv, kw,
+    kr, l); ``fi`` (3,) the integral force in {I}, N, applied at CO as ``- J1^T fi`` (the
+    bias it cancels, buoyancy, thrust or damping error, acts there); writes ``out`` (24,):
+    tau (4), tau_raw (4), saturated (4, 0/1), nu_d (4), nu_d_dot (4), e_x (distance,
+    operator sign), e_psi, e_z, e_ydot."""
     x_d, psi_d, z_d, ydot_d = p[0], p[1], p[2], p[3]
     kx, kz, kpsi, lx = p[4], p[5], p[6], p[11]
     e_x = -(x - x_d)                      # {I} coordinate error (X_I = -x)
@@ -442,6 +470,14 @@ def _follow(x, psi, z, phi, theta, u, v, w, r, p, mp, out):
     vd, vdd = vds - lx * rd, vdds - lx * rdd   # to CO: v_d,CO = v_d,s - l r_d
     t0, t1, t2, t3 = _eq8(uds, vd, wds, rd, udd, vdd, wdd, rdd, u, v, w, 0.0, 0.0, r,
                           phi, theta, psi, e_x, e_z, e_psi, mp, p[7], p[8], p[9], p[10], lx)
+    if fi[0] != 0.0 or fi[1] != 0.0 or fi[2] != 0.0:
+        cf, sf, ct, st = math.cos(phi), math.sin(phi), math.cos(theta), math.sin(theta)
+        cp, sp = math.cos(psi), math.sin(psi)
+        # J1^T fi (J1 of eq. 2)
+        gx = cp * ct * fi[0] + sp * ct * fi[1] - st * fi[2]
+        gy = (cp * st * sf - sp * cf) * fi[0] + (sf * st * sp + cp * cf) * fi[1] + ct * sf * fi[2]
+        gz = (cp * cf * st + sp * sf) * fi[0] + (st * sp * cf - cp * sf) * fi[1] + ct * cf * fi[2]
+        t0, t1, t2 = t0 - gx, t1 - gy, t2 - gz  # at CO: a bias to cancel has no moment
     raw = (t0, t1, t2, t3)
     for i in range(4):
         tm = mp[44 + i]
@@ -624,6 +660,8 @@ class ControlOutput:
     saturated : (4,) bool; nu_d, nu_d_dot : tuples of 4, desired u, v, w, r at CO and derivatives
     e_x : distance error x - x_d (m, operator sign); e_psi : rad; e_z : m
     e_ydot : along-wall velocity error of the sonar point, m/s
+    tau_i : (3,) the force integral action added this tick, in {I} (into the wall, along it,
+    down), N, at CO (zeros when it is off)
     """
 
     tau: np.ndarray
@@ -635,6 +673,7 @@ class ControlOutput:
     e_psi: float
     e_z: float
     e_ydot: float
+    tau_i: np.ndarray
 
 
 class WallFollower:
@@ -649,6 +688,17 @@ class WallFollower:
 
     ``setpoint``, ``gains`` and ``model`` may be reassigned at any time (the engine does so on
     operator commands); the packed parameter vector follows.
+
+    Integral action (gains ``ki_x``, ``ki_y``, ``ki_z``; off by default): the integrals of
+    the distance error ``e_x`` ({I} sign, m s), of the along-wall speed error (m) and of the
+    depth error (m s) add ``- J1^T [ki_x I_x, ki_y I_y, ki_z I_z]`` to eq. 8's X, Y, Z (a
+    force at CO: applied at the sonar, as eq. 8's position term is, its moment would turn the
+    vehicle off the wall to cancel a sway bias). Each integrator advances (explicit Euler, ``dt`` of
+    :meth:`step`) only while its error is inside :data:`INTEGRAL_BAND` and its axis was not
+    saturated on the previous tick, and its force is clipped to
+    :data:`INTEGRAL_LIMIT_FRACTION` of that axis' limit (conditional integration with a
+    clamp: no wind-up on the approach or against saturation). :meth:`reset_integral` clears
+    them; a gain set to 0 clears its integrator.
     """
 
     def __init__(self, model: NominalModel, gains: Gains | None = None,
@@ -659,6 +709,9 @@ class WallFollower:
         self._gains = gains or Gains()
         self._setpoint = setpoint or Setpoint()
         self._out = np.zeros(24)
+        self._I = np.zeros(3)       # integrals of e_x (m s), e_ydot (m), e_z (m s)
+        self._fi = np.zeros(3)      # ki * I, N: the force added is -J1^T of it, at CO
+        self._sat = np.zeros(3, bool)
         self._pack()
 
     def _pack(self) -> None:
@@ -696,8 +749,48 @@ class WallFollower:
     def model(self, m: NominalModel) -> None:
         self._model = m
 
+    @property
+    def integral(self) -> np.ndarray:
+        """(3,) the integrals of e_x (m s), e_ydot (m) and e_z (m s); a copy."""
+        return self._I.copy()
+
+    @property
+    def integral_force(self) -> np.ndarray:
+        """(3,) the force the integrators add, ``-[ki_x I_x, ki_y I_y, ki_z I_z]``, N, in {I}
+        (into the wall, along it, down), at CO; a copy."""
+        return -self._fi
+
+    def reset_integral(self) -> None:
+        """Clear the integrators (the engine does so when disarmed)."""
+        self._I[:] = 0.0
+        self._fi[:] = 0.0
+        self._sat[:] = False
+
+    def integrate(self, errors: tuple, dt: float, axes: tuple = (True, True, True)) -> None:
+        """Advance the integrators by ``dt`` (s) with ``errors`` = (e_x in {I} sign, m;
+        e_ydot, m/s; e_z, m), only on ``axes`` and within the band (see the class docstring),
+        then recompute the clipped integral force."""
+        g = self._gains
+        ki = (g.ki_x, g.ki_y, g.ki_z)
+        tau_max = self._model.tau_max
+        for k in range(3):
+            if ki[k] <= 0.0:
+                self._I[k] = 0.0
+                continue
+            e = float(errors[k])
+            if axes[k] and dt > 0.0 and math.isfinite(e) and abs(e) < INTEGRAL_BAND[k] \
+                    and not self._sat[k]:
+                self._I[k] += e * dt
+            lim = INTEGRAL_LIMIT_FRACTION * float(tau_max[k]) / ki[k]
+            self._I[k] = min(lim, max(-lim, self._I[k]))
+        self._fi[:] = np.array(ki) * self._I
+
+    def note_saturation(self, saturated) -> None:
+        """Record which of X, Y, Z were clipped this tick (integration pauses on those)."""
+        self._sat[:] = np.asarray(saturated, bool)[:3]
+
     def step(self, x: float, psi: float, z: float, phi: float, theta: float,
-             u: float, v: float, w: float, r: float) -> ControlOutput:
+             u: float, v: float, w: float, r: float, dt: float = 0.0) -> ControlOutput:
         """One tick from the estimated state.
 
         Parameters
@@ -707,10 +800,17 @@ class WallFollower:
         z : float  depth of CO, m
         phi, theta : float  rad
         u, v, w, r : float  body velocity at CO (m/s) and yaw rate (rad/s)
+        dt : float
+            Control period, s: the integrators advance by it after this tick's command
+            (0: they hold). The command uses the integral force of the previous ticks.
         """
         o = self._out
         _follow(float(x), float(psi), float(z), float(phi), float(theta), float(u), float(v),
-                float(w), float(r), self._p, self._model.packed, o)
+                float(w), float(r), self._p, self._model.packed, self._fi, o)
+        fi = -self._fi  # the force applied this tick, {I}
+        self.note_saturation(o[8:11] > 0.5)
+        if dt > 0.0:
+            self.integrate((-o[20], o[23], o[22]), dt)
         return ControlOutput(o[0:4].copy(), o[4:8].copy(), o[8:12] > 0.5,
                              (o[12], o[13], o[14], o[15]), (o[16], o[17], o[18], o[19]),
-                             float(o[20]), float(o[21]), float(o[22]), float(o[23]))
+                             float(o[20]), float(o[21]), float(o[22]), float(o[23]), fi)

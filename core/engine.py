@@ -179,6 +179,8 @@ class Engine:
         self.sent_monotonic: float | None = None
         self.tau_raw = np.zeros(4)
         self.saturated = np.zeros(4, bool)
+        #: integral force of the last tick, {I} (into the wall, along it, down), at CO, N
+        self.tau_i = np.zeros(3)
         self._sat_since: float | None = None
         self._sat_alerted = False
         self.errors = {"e_x": None, "e_psi_deg": None, "e_z": None, "e_ydot": None}
@@ -413,8 +415,9 @@ class Engine:
 
     def _control(self, est: Estimate) -> np.ndarray:
         if self.mode == SERVOING:
-            out = self.follower.step(est.x, est.psi, est.z, est.phi, est.theta, est.u, est.v, est.w, est.r)
-            self.tau_raw, self.saturated = out.tau_raw, out.saturated
+            out = self.follower.step(est.x, est.psi, est.z, est.phi, est.theta, est.u, est.v,
+                                     est.w, est.r, dt=self.config.period_s)
+            self.tau_raw, self.saturated, self.tau_i = out.tau_raw, out.saturated, out.tau_i
             self.errors = {"e_x": out.e_x, "e_psi_deg": math.degrees(out.e_psi), "e_z": out.e_z,
                            "e_ydot": out.e_ydot}
             return out.tau
@@ -422,11 +425,14 @@ class Engine:
             return self._station_keep(est)
         self.tau_raw, self.saturated = np.zeros(4), np.zeros(4, bool)
         self.errors = {"e_x": None, "e_psi_deg": None, "e_z": None, "e_ydot": None}
+        self.follower.reset_integral()  # disarmed or failsafe: integral action starts over
+        self.tau_i = np.zeros(3)
         return np.zeros(4)
 
     def _station_keep(self, est: Estimate) -> np.ndarray:
-        """SEARCHING / LOST WALL: hold depth (heave rows of eqs. 7-8), zero surge and sway
-        velocity, yaw rate zero or the search rate; no wall terms."""
+        """SEARCHING / LOST WALL: hold depth (heave rows of eqs. 7-8, with the depth
+        integrator, which keeps running: depth does not need the wall), zero surge and sway
+        velocity, yaw rate zero or the search rate; no wall terms (their integrators hold)."""
         sp, g = self.follower.setpoint, self.follower.gains
         z = est.z if est.z is not None and math.isfinite(est.z) else sp.z_d
         phi = est.phi if math.isfinite(est.phi) else 0.0
@@ -437,7 +443,13 @@ class Engine:
         nu = np.array([_finite(est.u), _finite(est.v), _finite(est.w), 0.0, 0.0, _finite(est.r)])
         tau_raw = dynamic_control(np.array([0.0, 0.0, w_d, r_d]), np.zeros(4), nu, phi, theta, 0.0,
                                   0.0, e_z, 0.0, self.model, g, self.follower.lever_arm)
+        fz = float(self.follower.integral_force[2])  # a world-frame (down) force: J1^T [0, 0, fz]
+        tau_raw = tau_raw + np.array([-math.sin(theta), math.cos(theta) * math.sin(phi),
+                                      math.cos(theta) * math.cos(phi), 0.0]) * fz
         tau, sat = saturate(tau_raw, self.model.tau_max)
+        self.follower.note_saturation(sat)
+        self.follower.integrate((0.0, 0.0, e_z), self.config.period_s, axes=(False, False, True))
+        self.tau_i = np.array([0.0, 0.0, fz])
         self.tau_raw, self.saturated = tau_raw, sat
         self.errors = {"e_x": None, "e_psi_deg": None, "e_z": e_z, "e_ydot": None}
         return tau

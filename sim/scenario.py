@@ -12,6 +12,7 @@ tables or keys, and bad values, raise :class:`ScenarioError` naming the file, ta
             z_d = 0.75           # m, depth of CO
             ydot_d = 0.025       # m/s along the wall
 [gains]     kx = 0.7  kz = 0.5  kpsi = 0.35  ku = 20  kv = 10  kw = 20  kr = 4   # SI (README)
+            ki_x = 2  ki_y = 2  ki_z = 3   # integral action (not in the paper; 0 = off)
 [initial]   x = 4.0              # m, sonar-to-wall distance at t = 0
             psi_deg = 25.0       # deg, wall-relative yaw at t = 0
             z = 0.2              # m, depth of CO at t = 0
@@ -74,6 +75,11 @@ ku = 20.0
 kv = 10.0
 kw = 20.0
 kr = 4.0
+# integral action, not in the paper (0 turns it off): buoyancy, thrust and damping errors
+# would otherwise leave steady depth and along-wall speed errors (README "Robustness sweeps")
+ki_x = 2.0
+ki_y = 2.0
+ki_z = 3.0
 
 [initial]
 x = 4.0

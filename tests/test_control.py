@@ -176,9 +176,12 @@ def test_scalar_eq8_equals_matrix_form_with_coriolis_and_restoring():
 
 def _closed_loop_on_truth(model_error: float, seed: int, x0: float, psi0_deg: float, z0: float,
                           duration: float = 60.0, model: NominalModel | None = None,
-                          gains: Gains | None = None):
+                          gains: Gains | None = None, vehicle: dict | None = None,
+                          dt: float = 0.0):
     """Eqs. 7-8 at 50 Hz on the true state of the simulator (sim.simulator.Simulator: RK4 at
     10 ms, thruster saturation and lag; no sensors, no sonar), wall facing north 5 m ahead.
+    ``vehicle`` overrides the TRUE vehicle's parameters (the model stays nominal); ``dt`` is
+    passed to WallFollower.step (0: integral action holds at zero, the paper's eq. 8).
     Returns rows (t, x - x_d, psi_deg, z - z_d, ydot - ydot_d)."""
     from core.runner import true_wall_state
     from sim.params import make_params
@@ -191,6 +194,7 @@ def _closed_loop_on_truth(model_error: float, seed: int, x0: float, psi0_deg: fl
         model = NominalModel.from_params(params)
         if model_error:
             model = model.perturbed(model_error, np.random.default_rng(seed))
+    params = make_params(vehicle)
     psi0 = math.radians(psi0_deg)
     eta0 = [5.0 - x0 - 0.35 * math.cos(psi0), -0.35 * math.sin(psi0), z0, 0, 0, psi0]
     sim = Simulator(params, World((wall,), 4.0), eta0, np.zeros(6), seed,
@@ -201,7 +205,7 @@ def _closed_loop_on_truth(model_error: float, seed: int, x0: float, psi0_deg: fl
     for _ in range(int(duration * 50)):
         eta, nu = sim.eta, sim.nu
         x, pw, z, _ = true_wall_state(eta, nu, wall)
-        out = wf.step(x, pw, z, eta[3], eta[4], nu[0], nu[1], nu[2], nu[5])
+        out = wf.step(x, pw, z, eta[3], eta[4], nu[0], nu[1], nu[2], nu[5], dt=dt)
         sim.set_tau(out.tau)
         sim.step(2)
         rows.append((sim.t, out.e_x, math.degrees(pw), out.e_z, out.e_ydot))
@@ -248,3 +252,78 @@ def test_sway_error_from_model_error_matches_the_steady_state_of_eq8(kv):
     rows = _closed_loop_on_truth(0.0, 0, 2.5, 0.0, 0.75, duration=50.0, model=model, gains=gains)
     late = rows[:, 0] >= 35.0
     assert rows[late, 4].mean() == pytest.approx(expected, abs=3e-4)
+
+
+# ------------------------------------------------------------------------------ integral action
+def test_integral_action_cancels_the_depth_offset_of_a_2N_buoyancy_error():
+    """B - W = +2 N on the true vehicle, the model neutral: eq. 8 alone settles about 9 cm
+    shallow (its depth stiffness is ~23 N/m); with ki_z the offset goes to zero."""
+    kw = dict(vehicle={"buoy_excess_N": 2.0}, duration=60.0)
+    paper = _closed_loop_on_truth(0.0, 0, 2.5, 0.0, 0.75, **kw)
+    integ = _closed_loop_on_truth(0.0, 0, 2.5, 0.0, 0.75, dt=0.02, **kw)
+    late = paper[:, 0] >= 45.0
+    assert paper[late, 3].mean() == pytest.approx(-0.085, abs=0.015)   # floats up ~8.5 cm
+    assert np.abs(integ[late, 3]).max() < 0.005                         # within 5 mm
+
+
+def test_integral_action_cancels_the_along_wall_speed_error_of_a_damping_mismatch():
+    """True linear damping x0.3: eq. 8's feed-forward over-drives sway (18 mm/s too fast at
+    25 mm/s, the sweep's first failure); ki_y brings the 1 s average under 1.5 mm/s."""
+    vehicle = {"Xu": 3.6, "Yv": 4.5, "Zw": 7.5, "Kp": 0.6, "Mq": 0.6, "Nr": 0.6}
+    paper = _closed_loop_on_truth(0.0, 0, 2.5, 0.0, 0.75, duration=60.0, vehicle=vehicle)
+    integ = _closed_loop_on_truth(0.0, 0, 2.5, 0.0, 0.75, duration=60.0, vehicle=vehicle, dt=0.02)
+    late = paper[:, 0] >= 40.0
+    avg = lambda r: np.convolve(r[:, 4], np.ones(50) / 50, "valid")[late[49:]]  # noqa: E731
+    assert avg(paper).mean() > 0.010
+    assert np.abs(avg(integ)).max() < 0.0015
+
+
+def test_integrators_do_not_wind_up_outside_the_band_or_against_saturation():
+    from core.control import INTEGRAL_BAND, INTEGRAL_LIMIT_FRACTION
+    wf = WallFollower(simple_model(), Gains(), Setpoint())
+    wf.integrate((0.0, 0.0, INTEGRAL_BAND[2] * 1.5), 1.0)          # depth error outside the band
+    assert wf.integral[2] == 0.0
+    wf.integrate((0.0, 0.0, 0.1), 1.0)                              # inside: integrates
+    assert wf.integral[2] == pytest.approx(0.1)
+    wf.note_saturation([False, False, True])                        # Z clipped: holds
+    wf.integrate((0.0, 0.0, 0.1), 1.0)
+    assert wf.integral[2] == pytest.approx(0.1)
+    wf.note_saturation([False, False, False])
+    for _ in range(1000):                                           # clamp at 25 % of 40 N
+        wf.integrate((0.0, 0.0, 0.1), 1.0)
+    assert wf.integral_force[2] == pytest.approx(-INTEGRAL_LIMIT_FRACTION * 40.0)  # push up
+    wf.gains = wf.gains.replace(ki_z=0.0)                           # a zero gain clears it
+    wf.integrate((0.0, 0.0, 0.1), 1.0)
+    assert wf.integral[2] == 0.0 and wf.integral_force[2] == 0.0
+    wf.integrate((0.1, 0.01, 0.0), 1.0)
+    wf.reset_integral()
+    assert not wf.integral.any() and not wf.integral_force.any()
+
+
+def test_integral_force_enters_eq8_at_co_in_the_wall_frame():
+    """Yawed 30 deg, a depth and an along-wall integral force: tau changes by -J1^T f_I in
+    X, Y, Z, and not in N (a bias at CO has no moment)."""
+    m = simple_model()
+    args = (2.5, math.radians(30.0), 0.75, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    plain = WallFollower(m, Gains(), Setpoint()).step(*args)
+    wf = WallFollower(m, Gains(), Setpoint())
+    wf.integrate((0.0, 0.02, 0.1), 1.0)       # I_y 0.02 m, I_z 0.1 m s
+    f = wf.integral_force                     # too deep, too fast: push up, hold back
+    assert f[1] == pytest.approx(-2.0 * 0.02) and f[2] == pytest.approx(-3.0 * 0.1)
+    out = wf.step(*args)
+    c, s_ = math.cos(math.radians(30.0)), math.sin(math.radians(30.0))
+    J1T_f = np.array([s_ * f[1], c * f[1], f[2]])                   # J1^T [0, f_y, f_z]
+    np.testing.assert_allclose(out.tau_raw[:3], plain.tau_raw[:3] + J1T_f, atol=1e-12)
+    assert out.tau_raw[3] == pytest.approx(plain.tau_raw[3], abs=1e-12)
+    np.testing.assert_allclose(out.tau_i, f)
+
+
+@pytest.mark.parametrize("key,value,msg", [
+    ("ki_z", -1.0, "ki_z: -1 is out of bounds [0, 50]"),
+    ("ki_y", "abc", "ki_y: 'abc' is not a number"),
+])
+def test_integral_gains_may_be_zero_but_not_negative(key, value, msg):
+    assert Gains(ki_x=0.0, ki_y=0.0, ki_z=0.0).ki_z == 0.0   # off: the paper's eq. 8
+    with pytest.raises(ValueError) as ei:
+        Gains().replace(**{key: value})
+    assert msg in str(ei.value)

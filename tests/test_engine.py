@@ -336,3 +336,23 @@ def test_corrupt_sonar_frame_rejected_with_alert_and_loop_keeps_running():
     assert any("sonar frame" in a["text"] and "rejected" in a["text"] for a in tel["alerts"])
     assert tel["mode"] == "SEARCHING"  # armed, no credible wall: still looking, loop alive
     assert eng.t == pytest.approx(2.0)
+
+
+def test_integral_action_runs_while_servoing_holds_depth_searching_and_resets_on_disarm():
+    from sim.scenario import PAPER_CALM, parse_scenario
+    sc = parse_scenario(PAPER_CALM + '\n[vehicle]\nbuoy_excess_N = 2.0\n', "buoyant", "<test>")
+    sim, link, cfg = build(sc, 1)
+    eng = Engine(link, cfg)
+    eng.command({"op": "arm"})
+    run_until(eng, link, lambda e: e.mode == "SERVOING", 3.0)
+    run_lockstep(eng, link, 60.0)
+    assert eng.mode == "SERVOING"
+    # the depth integrator carries the 2 N of buoyancy (force down, N, in {I} z)
+    assert eng.tau_i[2] == pytest.approx(2.0, abs=0.3)
+    assert abs(sim.eta[2] - 0.75) < 0.01
+    held = eng.follower.integral
+    eng.command({"op": "disarm"})
+    link.advance(eng.config.period_s)
+    eng.tick()
+    assert eng.mode == "DISARMED" and not eng.follower.integral.any() and not eng.tau_i.any()
+    assert held[2] != 0.0

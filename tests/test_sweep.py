@@ -180,8 +180,15 @@ def test_a_case_fails_on_its_worst_seed_and_first_to_fail_is_nearest_nominal():
 
 # ---------------------------------------------------------------- the command
 def test_sweep_command_runs_linear_damping_extremes_and_reports_pass_fail_per_case(tmp_path):
+    from sim.scenario import PAPER_CALM
     js, cs = tmp_path / "sweep.json", tmp_path / "sweep.csv"
-    proc = subprocess.run([sys.executable, "-m", "core.cli", "sweep", "paper-calm", "--single",
+    # the paper's controller (integral action off), where a damping mismatch shows
+    paper = tmp_path / "paper-calm-no-integral.toml"
+    text = PAPER_CALM
+    for k in ("ki_x", "ki_y", "ki_z"):
+        text = text.replace(f"{k} = ", f"{k} = 0.0  # ")
+    paper.write_text(text)
+    proc = subprocess.run([sys.executable, "-m", "core.cli", "sweep", str(paper), "--single",
                            "--factors", "linear_damping", "--duration", "60", "--jobs", "2",
                            "--json", str(js), "--csv", str(cs)],
                           cwd=REPO, capture_output=True, text=True, timeout=240)
