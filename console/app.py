@@ -28,6 +28,7 @@ from rich.text import Text
 from textual.app import App, ComposeResult, SystemCommand
 from textual.binding import Binding
 from textual.containers import Horizontal, Vertical, VerticalScroll
+from textual.geometry import Region
 from textual.widgets import Footer, Input, RichLog
 
 from core.channel import ChannelError, CommandTimeout, CoreClient, read_authkey
@@ -118,21 +119,28 @@ class ConsoleApp(App):
     TITLE = "sonarservo"
     AUTO_FOCUS = None  # keys go to the app's bindings until the operator opens the entry box
     BINDINGS = [
-        Binding("ctrl+x", "stop", "STOP", priority=True, id="stop"),
+        # descriptions are the footer's (short: all of them fit 120 columns); the help
+        # screen and the palette add the tooltip
+        Binding("ctrl+x", "stop", "STOP", priority=True, id="stop",
+                tooltip="thrust to zero, disarms and latches FAILSAFE, whatever has the focus"),
+        Binding("question_mark,f1", "help", "Help", id="help", tooltip="every key, with its binding id"),
         Binding("a", "arm", "Arm", id="arm"),
         Binding("d", "disarm", "Disarm", id="disarm"),
         Binding("up,k", "select(-1)", "Previous setpoint/gain", show=False, id="select_prev"),
         Binding("down,j", "select(1)", "Next setpoint/gain", show=False, id="select_next"),
-        Binding("plus,equals_sign", "step(1)", "+step", id="step_up"),
-        Binding("minus", "step(-1)", "-step", id="step_down"),
+        Binding("plus,equals_sign", "step(1)", "+step", id="step_up",
+                tooltip="add the increment to the value the core acked"),
+        Binding("minus", "step(-1)", "-step", id="step_down",
+                tooltip="subtract the increment from the value the core acked"),
         Binding("left_square_bracket", "scale_step(0.1)", "Step increment /10", show=False, id="step_finer"),
         Binding("right_square_bracket", "scale_step(10)", "Step increment x10", show=False, id="step_coarser"),
-        Binding("e,enter", "edit", "Type value", id="edit"),
+        Binding("e,enter", "edit", "Type value", id="edit", tooltip="in the entry box; Enter applies"),
         Binding("escape", "cancel_edit", "Leave the entry box", show=False, id="cancel_edit"),
-        Binding("r", "revert", "Revert to start values", id="revert"),
-        Binding("S", "save_defaults", "Save as defaults", id="save_defaults"),
-        Binding("o", "toggle_fits", "LSQ/Hough fits", id="toggle_fits"),
-        Binding("question_mark,f1", "help", "Help", id="help"),
+        Binding("r", "revert", "Revert", id="revert", tooltip="setpoints and gains back to the run's start values"),
+        Binding("S", "save_defaults", "Save defaults", id="save_defaults",
+                tooltip="the current setpoints, gains and detector settings, as the core's defaults"),
+        Binding("o", "toggle_fits", "LSQ/Hough", id="toggle_fits",
+                tooltip="overlay the least-squares and Hough fits beside RANSAC"),
         Binding("q", "quit", "Quit", id="quit"),
     ]
 
@@ -169,7 +177,7 @@ class ConsoleApp(App):
                 yield EstimatePanel(id="estimate", classes="box")
                 with Vertical(id="tuning", classes="box"):
                     yield TuningTable(id="tuning-table")
-                    yield Input(placeholder="value for x_d; Enter applies, Esc leaves", id="entry",
+                    yield Input(placeholder=self._placeholder(), id="entry",
                                 restrict=r"[0-9eE+\-.a-zA-Z ]*")
                     yield TextPanel(id="tuning-msg")
                 yield LinksPanel(id="links", classes="box")
@@ -202,6 +210,9 @@ class ConsoleApp(App):
     def on_resize(self, event) -> None:
         self.screen.set_class(event.size.width < 120, "-narrow")
         self.screen.set_class(event.size.height < 36, "-short")
+        # compact, every key fits from 120 columns; narrower, the keys run under the palette
+        # key, which covers them cleanly only in the regular style (? Help comes second)
+        self.query_one(Footer).compact = 120 <= event.size.width < 160
 
     # ------------------------------------------------------------------ telemetry in
     def poll_core(self) -> None:
@@ -299,7 +310,10 @@ class ConsoleApp(App):
                     self.alert("info", f"{op} acknowledged: {ack.get('applied')}")
         else:
             err = ack.get("error", "refused")
-            self.set_message(f"refused by core: {err}" if "core at" not in err else err, False)
+            # the mode bar names the core: the message line leaves its address out (one row
+            # at 160x50); the alerts pane keeps the whole text
+            short = err.replace(f"core at {self.address}", "core") if self.address else err
+            self.set_message(f"refused by core: {err}" if "core at" not in err else short, False)
             self.alert("error", f"{op} failed: {err}")
 
     def _param(self):
@@ -337,10 +351,22 @@ class ConsoleApp(App):
     def action_save_defaults(self) -> None:
         self.send({"op": "save_defaults"})
 
+    def _placeholder(self) -> str:
+        return f"{self._param().key}: Enter applies, Esc leaves"  # fits the narrow column
+
     def action_select(self, delta: int) -> None:
         self.selected = (self.selected + delta) % len(PARAMS)
-        self.query_one("#entry", Input).placeholder = f"value for {self._param().key}; Enter applies, Esc leaves"
+        self.query_one("#entry", Input).placeholder = self._placeholder()
         self._render_all()
+        self._show_selected()
+
+    def _show_selected(self) -> None:
+        """Scroll the right column (when it scrolls, on a short screen) to the selected row."""
+        right, table = self.query_one("#right"), self.w.tuning
+        if right.max_scroll_y <= 0 or not table.region:
+            return
+        y = table.region.y - right.region.y + int(right.scroll_offset.y) + 1 + self.selected
+        right.scroll_to_region(Region(0, y, 1, 1), animate=False, immediate=True)
 
     def action_step(self, sign: int) -> None:
         p = self._param()
@@ -382,7 +408,8 @@ class ConsoleApp(App):
         for b in self.BINDINGS:
             if b.action.startswith(("select", "cancel")):
                 continue
-            yield SystemCommand(b.description, f"key {b.key}", lambda a=b.action: self.run_action(a))
+            yield SystemCommand(b.description, f"key {b.key}" + (f": {b.tooltip}" if b.tooltip else ""),
+                                lambda a=b.action: self.run_action(a))
         for i, p in enumerate(PARAMS):
             def choose(i=i):
                 self.selected = i

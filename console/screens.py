@@ -16,7 +16,7 @@ TUNING_HELP = (
     "before they are sent; the table shows what the core applies, read back from telemetry.\n"
     "Sonar fan: first returns green (inliers) and red (outliers); yellow the accepted fit "
     "(red if rejected), cyan the desired wall (x_d, psi_d); o adds least squares (magenta) "
-    "and Hough (blue) with their x and psi in the top line.\n"
+    "and Hough (blue) with their x and psi in the legend above the fan.\n"
     "ctrl+p opens the command palette (every action, plus 'set <key>')."
 )
 
@@ -58,7 +58,8 @@ class HelpScreen(ModalScreen[None]):
         table.add_column("action")
         table.add_column("id", style="grey50")
         for b in self.key_list:
-            table.add_row(key_label(b.key), b.description or b.action, b.id or "")
+            what = (b.description or b.action) + (f": {b.tooltip}" if b.tooltip else "")
+            table.add_row(key_label(b.key), what, b.id or "")
         table.add_row(key_label("escape,q,question_mark,f1"), "close this help", "help_close")
         with VerticalScroll():
             yield Static(table)

@@ -228,7 +228,7 @@ async def test_help_screen_lists_every_binding(core):
         con.print(app.screen.table)
         text = con.export_text()
         for b in app.BINDINGS:  # every key, what it does, and its id
-            line = next((ln for ln in text.splitlines() if f" {b.id} " in f" {ln} "), None)
+            line = next((ln for ln in text.splitlines() if ln.rstrip().endswith(f" {b.id}")), None)  # id column
             assert line is not None, b.id
             assert b.description in line
         await press(pilot, "ctrl+x")  # the stop key works on the help screen too

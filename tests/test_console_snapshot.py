@@ -11,16 +11,20 @@ The app is fed through the same entry points its poll timer uses.
 """
 from __future__ import annotations
 
+import asyncio
 import gzip
 import json
 import math
+import re
 import struct
 import sys
 from pathlib import Path
 
 import pytest
+from rich.cells import cell_len
 
 from console.app import ConsoleApp
+from console.widgets.panels import PARAMS
 from core.channel import TOPIC_FRAME, TOPIC_TELEMETRY, decode_frame
 from core.server import frame_message, make_engine
 
@@ -132,6 +136,154 @@ def test_main_screen_with_lsq_and_hough_fits_160x50(snap_compare, recording):
 
 def test_main_screen_degrades_at_80x24(snap_compare, recording):
     assert snap_compare(_app(), terminal_size=(80, 24), run_before=_replay(recording))
+
+
+def test_main_screen_120x40(snap_compare, recording):
+    assert snap_compare(_app(), terminal_size=(120, 40), run_before=_replay(recording))
+
+
+# ---------------------------------------------------------------------- layout checks
+# The real app and widgets, fed the recording, at the sizes operators use: what each text
+# panel paints (its rows, render_line) against the width it is given.
+
+def _run(recording, size, body, alternatives=False):
+    async def main():
+        app = _app()
+        async with app.run_test(size=size) as pilot:
+            await _replay(recording, alternatives)(pilot)
+            await pilot.pause()
+            await body(app, pilot)
+    asyncio.run(main())
+
+
+def _rows(widget) -> list[str]:
+    """The rows the widget paints, as text."""
+    return [widget.render_line(y).text.rstrip() for y in range(widget.size.height)]
+
+
+def _text_panels(app):
+    from console.widgets.panels import TextPanel
+    return [w for w in app.screen.walk_children(TextPanel) if w.display and w.parent.display]
+
+
+def test_links_panel_shows_every_line_unwrapped_at_160x50(recording):
+    """The known bug: the 'loop' line wrapped and pushed the wall-tick line out of the panel."""
+    async def body(app, pilot):
+        links = app.w.links
+        width = links.size.width
+        lines = links.text.plain.split("\n")
+        assert max(cell_len(ln) for ln in lines) <= width, [ln for ln in lines if cell_len(ln) > width]
+        rows = _rows(links)
+        assert rows == [ln.rstrip() for ln in lines]  # each line is one row, none lost
+        assert any(r.startswith("wall tick") and "p99 21.00" in r and "max 23.00 ms" in r for r in rows)
+        assert any(r.startswith("loop period") and "50.0 Hz" in r for r in rows)
+        assert any(r.startswith("loop compute") and "p99  4.50" in r and "overruns 0" in r for r in rows)
+        # and the panel is on screen, whole: the right column needs no scrolling at 160x50
+        right = app.query_one("#right")
+        assert right.max_scroll_y == 0
+        assert right.region.contains_region(links.region)
+    _run(recording, (160, 50), body)
+
+
+@pytest.mark.parametrize("size", [(160, 50), (120, 40), (80, 24)])
+def test_no_panel_line_wraps_or_is_cut(recording, size):
+    """Every text panel shown: no line longer than its width, and as many rows as lines (no
+    wrapped row pushing a line out); the fan's legend rows and labels fit the fan."""
+    async def body(app, pilot):
+        for w in _text_panels(app):
+            lines = w.text.plain.split("\n")
+            long = [ln for ln in lines if cell_len(ln) > w.size.width]
+            assert not long, f"{w.id} at {size}: {long} wider than {w.size.width}"
+            if w.id != "modebar":  # one row by design
+                assert w.size.height == len(lines), f"{w.id} at {size}"
+            assert _rows(w) == [ln.rstrip() for ln in lines], w.id
+        fan = app.w.fan
+        assert fan.legend and all(len(row) <= fan.size.width for row in fan.legend)
+        fan_rows = _rows(fan)
+        assert fan_rows[0].startswith((" frame 50  RANSAC x  2.50 m psi", " RANSAC x  2.50 m psi"))
+        for lab in ("0\u00b0", "-60\u00b0", "+60\u00b0", "2m", "4m"):  # whole, not cut at the edges
+            assert any(lab in r for r in fan_rows[1:]), f"fan label {lab} at {size}"
+    _run(recording, size, body)
+
+
+def test_mode_bar_fits_any_width(recording):
+    """Narrow: the core address goes, the fix counts shorten; a long reason is cut with an
+    ellipsis, never wrapped off the bar; CORE LOST fits too."""
+    from console.widgets.panels import ModeBar
+
+    async def body(app, pilot):
+        bar = app.query_one(ModeBar)
+        tel = dict(recording[0][-1])
+        plain = bar.text.plain
+        assert "core replay paper-calm seed 1" not in plain and "fixes 50 ok/0 rej" in plain
+        assert plain.startswith(" SERVOING  wall acquired \u2502 ARMED") and "fix age 0.50 s" in plain
+        tel["mode_reason"] = "link down: sonar (no frame from 192.168.2.42:52100 for 3.0 s)"
+        bar.show(tel, "ok", app.address)
+        assert bar.text.cell_len <= 80 and "\u2026" in bar.text.plain and "fix age 0.50 s" in bar.text.plain
+        assert bar.text.plain.startswith(" SERVOING  link down: sonar (no frame from")
+        bar.show(tel, "lost", "tcp://192.168.2.42:47800")
+        assert bar.text.cell_len <= 80 and bar.text.plain.startswith(" CORE LOST ")
+    _run(recording, (80, 24), body)
+
+
+@pytest.mark.parametrize("size", [(160, 50), (80, 24)])
+def test_fits_overlay_legend_fits(recording, size):
+    """With 'o', RANSAC, LSQ and Hough each keep their x and psi in the fan's legend rows."""
+    async def body(app, pilot):
+        fan = app.w.fan
+        rows = _rows(fan)[:len(fan.legend)]
+        assert all(len(r) <= fan.size.width for r in fan.legend)
+        text = " ".join(rows)
+        for name in ("RANSAC", "LSQ", "HOUGH"):
+            assert re.search(name + r" x +\d+\.\d\d m psi +[-+]\d+\.\d\u00b0", text), (name, rows)
+    _run(recording, size, body, alternatives=True)
+
+
+def test_selected_row_is_scrolled_into_view_at_80x24(recording):
+    """At 80x24 the right column scrolls: selecting a gain below the fold brings it up."""
+    async def body(app, pilot):
+        right, table = app.query_one("#right"), app.w.tuning
+        for _ in range(len(PARAMS) - 1):  # down to kr, the last row
+            await pilot.press("down")
+        await pilot.pause()
+        assert app.selected == len(PARAMS) - 1
+        assert right.scroll_offset.y > 0
+        row_y = table.region.y + 1 + app.selected  # the header, then one row per parameter
+        assert right.region.y <= row_y < right.region.bottom
+        assert _rows(table)[1 + app.selected].startswith("\u25b6 kr")
+    _run(recording, (80, 24), body)
+
+
+def test_a_line_too_long_wraps_onto_rows_of_its_own(recording):
+    """The safety net: a line wider than its panel (a long message) takes the rows it needs;
+    nothing after it, and none of it, is lost."""
+    async def body(app, pilot):
+        msg = app.w.msg
+        text = "refused by core: " + " ".join(f"word{i}" for i in range(16)) + " end"  # 120 columns
+        app.set_message(text, False)
+        await pilot.pause()
+        await pilot.pause()
+        assert msg.size.height == 2
+        assert " ".join(_rows(msg)) == text
+        app.set_message("short again", True)
+        await pilot.pause()
+        await pilot.pause()
+        assert msg.size.height == 1 and _rows(msg) == ["short again"]
+    _run(recording, (160, 50), body)
+
+
+def test_change_label_made_now_is_whole(recording):
+    """A change marked at the newest sample sits at the plots' right edge: its label ends
+    there instead of being cut to its first letter."""
+    async def body(app, pilot):
+        plots = app.query_one("#plots")
+        t = recording[0][-1]["t"]
+        plots.mark(t, "kx=0.98")
+        plots.add(t + 0.2, recording[0][-1]["errors"])
+        await pilot.pause()
+        changes = next(r for r in _rows(plots) if r.startswith("changes"))
+        assert "kx=0.98" in changes
+    _run(recording, (160, 50), body)
 
 
 def test_recorded_fix_is_drawn_where_the_fan_geometry_puts_it(recording):

@@ -1,6 +1,7 @@
 """Thrust bars: X, Y, Z (N) and N (N m) as centre-zero bars against tau_max, saturation in red."""
 from __future__ import annotations
 
+from rich.cells import cell_len
 from rich.text import Text
 
 from console.widgets.panels import TextPanel
@@ -25,10 +26,11 @@ def bar(frac: float, half: int) -> tuple[str, str]:
 class ThrustBars(TextPanel):
     """tau against tau_max for each actuated DOF; saturated axes drawn red with 'SAT'."""
 
+    WIDTH_AWARE = True
+
     def show(self, tel: dict | None) -> None:
         t = Text()
-        w = max(self.size.width, 40)
-        half = max(4, (w - 26) // 2)
+        w = self.size.width or 40
         if not tel:
             t.append("thrust: no telemetry", style="dim")
             self.set_text(t)
@@ -37,6 +39,9 @@ class ThrustBars(TextPanel):
         tmax = tel.get("tau_max") or [1.0] * 4
         sat = tel.get("saturated") or [False] * 4
         armed = tel.get("armed")
+        values = [f" {tau[i]:+6.1f}/{tmax[i]:.0f} {unit:<3}" for i, (_, unit) in enumerate(AXES)]
+        # name, bar halves and centre, value, " SAT": every line fits the width
+        half = max(2, (w - 2 - 1 - max(cell_len(v) for v in values) - 4) // 2)
         for i, (name, unit) in enumerate(AXES):
             frac = tau[i] / tmax[i] if tmax[i] else 0.0
             left, right = bar(frac, half)
@@ -45,7 +50,7 @@ class ThrustBars(TextPanel):
             t.append(left, style=style)
             t.append("\u2502", style="white")
             t.append(right, style=style)
-            t.append(f" {tau[i]:+6.1f}/{tmax[i]:.0f} {unit:<3}")
+            t.append(values[i])
             t.append(" SAT" if sat[i] else "    ", style="bold red")
             t.append("\n")
         t.rstrip()

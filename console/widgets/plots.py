@@ -174,12 +174,14 @@ class ErrorPlots(Widget):
                 for s0, e0 in zip(starts, ends):
                     segs.append(Segment(line[s0:e0], styles[int(cls[s0])]))
                 strips.append(Strip(segs, W))
-        # the last line: change labels, each starting at its mark
+        # the last line: change labels, each starting at its mark (a newer label written over
+        # an older one); one too close to the right edge (a change just made) ends there
         line = [" "] * pw
         for c, lab in sorted(mark_cols.items()):
+            lab = lab[:pw]
+            c = max(0, min(c, pw - len(lab)))
             for i, ch in enumerate(lab):
-                if c + i < pw:
-                    line[c + i] = ch
+                line[c + i] = ch
         strips.append(Strip([Segment("changes".ljust(LABEL_W), DIM), Segment("".join(line), MARK_STYLE)], W))
         self._strips = strips
 

@@ -153,7 +153,7 @@ class SonarFan(Widget):
         self._geo: FanGeometry | None = None
         self._strips: list[Strip] = []
         self._dirty = True
-        self.legend = ""
+        self.legend: list[str] = []  # the rows above the fan
 
     # -- inputs
     def set_frame(self, frame) -> None:
@@ -187,10 +187,31 @@ class SonarFan(Widget):
         else:
             args = (f.bearings, f.range_start, f.bin_m, f.image.shape[0])
         geo = self._geo
+        rows = self._legend_rows(w)
         key = (w, h, len(args[0]), float(args[0][0]), float(args[0][-1]), *args[1:])
-        if geo is None or geo.key() != key:
-            geo = self._geo = FanGeometry(w, h, *args)
+        if geo is None or geo.key() != key or geo.top_rows != rows:
+            geo = self._geo = FanGeometry(w, h, *args, top_rows=rows)
         return geo
+
+    def _legend_rows(self, width: int) -> int:
+        """Legend rows above the fan: one, and with the fits overlay one more for LSQ and
+        Hough, or two where they do not fit side by side. Set by the width and the overlay
+        alone (not by the values), so the fan does not jump between frames."""
+        if not self.show_alternatives:
+            return 1
+        return 2 if width >= len(self._ALT_SEP.join(self._alt(n, 0.0, 0.0) for n in ("lsq", "hough"))) else 3
+
+    _ALT_SEP = " |"
+
+    @staticmethod
+    def _xp(x, p) -> str:
+        if x is None or p is None:
+            return "x   --   psi   --  "
+        return f"x {x:5.2f} m psi {math.degrees(p):+5.1f}\u00b0"
+
+    @classmethod
+    def _alt(cls, name: str, x, p) -> str:
+        return f" {name.upper()} {cls._xp(x, p)}"
 
     def _rebuild(self) -> None:
         self._dirty = False
@@ -215,9 +236,16 @@ class SonarFan(Widget):
             pix[r[ok], c[ok]] = colour
 
         def text(row_px: int, col: int, s: str):
+            """A label kept whole inside the widget's width; one that would touch a label
+            already placed (a small fan) is left out rather than run into it."""
             cy = row_px // 2 + geo.top_rows
+            col = max(0, min(col, geo.width - len(s)))
+            if not geo.top_rows <= cy < self.size.height:
+                return
+            if any((cy, c) in labels for c in range(col - 1, col + len(s) + 1)):
+                return
             for i, ch in enumerate(s):
-                if 0 <= col + i < geo.width and geo.top_rows <= cy < self.size.height:
+                if 0 <= col + i < geo.width:
                     labels[(cy, col + i)] = ch
 
         # range rings, labelled on the starboard edge of the fan
@@ -256,33 +284,38 @@ class SonarFan(Widget):
             X, Y = f.points[:, 0], f.points[:, 1]
             put(X[~f.inliers], Y[~f.inliers], OUTLIER)
             put(X[f.inliers], Y[f.inliers], INLIER)
-        self.legend = self._legend_text(fix)
+        self.legend = self._legend_text(fix, geo.width)
         self._strips = self._to_strips(pix, labels, geo)
 
-    def _legend_text(self, fix: dict | None) -> str:
-        def xp(x, p):
-            if x is None or p is None:
-                return "x   --   psi   --  "
-            return f"x {x:5.2f} m psi {math.degrees(p):+5.1f}\u00b0"
-
+    def _legend_text(self, fix: dict | None, width: int | None = None) -> list[str]:
+        """The legend rows: frame, the accepted (or rejected) fit; with the overlay, LSQ and
+        Hough. A row too long for ``width`` drops the frame number, then the padding, and
+        only then is cut."""
+        width = width or self.size.width or 88
+        rows = self._legend_rows(width)
         if self.frame is None:
-            return " sonar: waiting for the first frame"
-        head = f" frame {self.frame.frame_id}"
-        if fix is None:
-            return head + "  no fix"
-        s = f"{head}  {fix.get('method', 'ransac').upper()} {xp(fix.get('x'), fix.get('psi'))}"
-        s += "  ok" if fix.get("accepted") else f"  REJECTED: {fix.get('reason')}"
-        if self.show_alternatives:
-            alts = fix.get("alternatives") or {}
-            for name in ("lsq", "hough"):
-                v = alts.get(name) or [None, None]
-                s += f" | {name.upper()} {xp(v[0], v[1])}"
-        return s
+            main = [" sonar: waiting for the first frame", " sonar: waiting"]
+        elif fix is None:
+            main = [f" frame {self.frame.frame_id}  no fix", " no fix"]
+        else:
+            status = "  ok" if fix.get("accepted") else f"  REJECTED: {fix.get('reason')}"
+            method = fix.get("method", "ransac").upper()
+            x, p = fix.get("x"), fix.get("psi")
+            short = (f" {method} x {x:.2f} psi {math.degrees(p):+.1f}\u00b0" if x is not None and p is not None
+                     else f" {method} no line")
+            main = [f" frame {self.frame.frame_id}  {method} {self._xp(x, p)}{status}",
+                    f" {method} {self._xp(x, p)}{status}", short + status.replace("  ", " ", 1)]
+        out = [next((m for m in main if len(m) <= width), main[-1])]
+        if rows > 1:
+            alts = (fix or {}).get("alternatives") or {}
+            items = [self._alt(n, *((alts.get(n) or [None, None])[:2])) for n in ("lsq", "hough")]
+            out += [self._ALT_SEP.join(items)] if rows == 2 else items
+        return out
 
     def _to_strips(self, pix: np.ndarray, labels: dict, geo: FanGeometry) -> list[Strip]:
         """One Strip per cell row: runs of equal (top, bottom) colour become one Segment."""
         w = geo.width
-        strips = [Strip([Segment(self.legend[:w].ljust(w), LABEL_STYLE)], w)]
+        strips = [Strip([Segment(line[:w].ljust(w), LABEL_STYLE)], w) for line in self.legend]
         by_row: dict[int, dict[int, str]] = {}
         for (cy, cx), ch in labels.items():
             by_row.setdefault(cy, {})[cx] = ch
