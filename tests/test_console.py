@@ -48,12 +48,16 @@ def _stop(proc):
         proc.wait()
 
 
-def _telemetry(client, timeout=120.0):  # first start may JIT-compile the simulator
+def _telemetry(client, timeout=120.0):
+    """The first telemetry once the core has accepted a fix. On a fresh checkout (no numba
+    cache: CI's clone) the core compiles the simulator and the detector as it starts; a
+    command sent while it does is answered after the console's 1.5 s timeout, and the first
+    test failed with 'no answer from core ... to set'."""
     end = time.monotonic() + timeout
     tel = None
     while time.monotonic() < end:
         tel = client.poll_telemetry() or tel
-        if tel is not None:
+        if tel is not None and tel.get("fixes_accepted", 0) >= 1:
             return tel
         time.sleep(0.05)
     raise AssertionError("no telemetry from the core")
