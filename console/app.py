@@ -365,7 +365,8 @@ class ConsoleApp(App):
         right, table = self.query_one("#right"), self.w.tuning
         if right.max_scroll_y <= 0 or not table.region:
             return
-        y = table.region.y - right.region.y + int(right.scroll_offset.y) + 1 + self.selected
+        y = (table.region.y - right.region.y + int(right.scroll_offset.y)
+             + table.row_of(self.selected))
         right.scroll_to_region(Region(0, y, 1, 1), animate=False, immediate=True)
 
     def action_step(self, sign: int) -> None:

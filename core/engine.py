@@ -638,6 +638,7 @@ class Engine:
             "detector": _jsonable(self.detector.config.as_dict()),
             "errors": {k: _f(v) for k, v in self.errors.items()},
             "tau": [float(a) for a in self.tau], "tau_max": [float(a) for a in self.model.tau_max],
+            "tau_i": [float(a) for a in self.tau_i],
             "saturated": [bool(s) for s in self.saturated],
             "loop": self.stats.summary(self.config.control_rate_hz),
             "links": links, "alerts": list(self.alerts), "frame_id": self.frame_id,

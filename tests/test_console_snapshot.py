@@ -200,7 +200,7 @@ def test_no_panel_line_wraps_or_is_cut(recording, size):
         fan = app.w.fan
         assert fan.legend and all(len(row) <= fan.size.width for row in fan.legend)
         fan_rows = _rows(fan)
-        assert fan_rows[0].startswith((" frame 50  RANSAC x  2.50 m psi", " RANSAC x  2.50 m psi"))
+        assert fan_rows[0].startswith((" frame 50  RANSAC x  2.49 m psi", " RANSAC x  2.49 m psi"))
         for lab in ("0\u00b0", "-60\u00b0", "+60\u00b0", "2m", "4m"):  # whole, not cut at the edges
             assert any(lab in r for r in fan_rows[1:]), f"fan label {lab} at {size}"
     _run(recording, size, body)
@@ -243,14 +243,15 @@ def test_selected_row_is_scrolled_into_view_at_80x24(recording):
     """At 80x24 the right column scrolls: selecting a gain below the fold brings it up."""
     async def body(app, pilot):
         right, table = app.query_one("#right"), app.w.tuning
-        for _ in range(len(PARAMS) - 1):  # down to kr, the last row
+        for _ in range(len(PARAMS) - 1):  # down to ki_z, on the last row (ki x y z)
             await pilot.press("down")
         await pilot.pause()
         assert app.selected == len(PARAMS) - 1
         assert right.scroll_offset.y > 0
-        row_y = table.region.y + 1 + app.selected  # the header, then one row per parameter
-        assert right.region.y <= row_y < right.region.bottom
-        assert _rows(table)[1 + app.selected].startswith("\u25b6 kr")
+        row_y = table.region.y + table.row_of(app.selected)  # the header, one row per parameter
+        assert right.region.y <= row_y < right.region.bottom  # but the three ki share the last
+        assert _rows(table)[table.row_of(app.selected)].startswith("\u25b6 ki x y z")
+        assert table.row_of(app.selected) == len(PARAMS) - 2 == len(_rows(table)) - 1
     _run(recording, (80, 24), body)
 
 

@@ -265,8 +265,9 @@ class ModeBar(TextPanel):
 class EstimatePanel(TextPanel):
     """The fused estimate (x, psi, z, ydot, u, v, w, r, phi, theta) against setpoint and truth.
 
-    Seven lines; on a narrow screen (under 48 columns) the rates and attitude take three
-    shorter lines instead of two, so that no line wraps.
+    Six lines: the attitude shares the header line (NOT VALID takes its place when the
+    estimate is not), the rates and the fix age the last; on a narrow screen (under 48
+    columns) the rates, attitude and fix age take three shorter lines, so that no line wraps.
     """
 
     WIDTH_AWARE = True
@@ -283,7 +284,9 @@ class EstimatePanel(TextPanel):
         deg = lambda v: None if v is None else math.degrees(v)  # noqa: E731
         invalid = not e.get("valid")
         t.append(f"{'':11}{'est':>9}{'set':>9}{'true':>9}", style="grey70")
-        t.append("  NOT VALID" if invalid and wide else "", style="bold red")
+        att = f"phi {fmt(deg(e.get('phi')), '+.1f')}\u00b0  theta {fmt(deg(e.get('theta')), '+.1f')}\u00b0"
+        if wide:  # the attitude shares the header line (saves a row at 160x50), or NOT VALID
+            t.append("  NOT VALID" if invalid else f"   {att}", style="bold red" if invalid else "")
         t.append("\n")
         rows = (("x", "m", e.get("x"), sp.get("x_d"), tr.get("x")),
                 ("psi", "\u00b0", deg(e.get("psi")), sp.get("psi_d_deg"), tr.get("psi_deg")),
@@ -293,10 +296,9 @@ class EstimatePanel(TextPanel):
             t.append(f"  {name:<5}{unit:<4}{fmt(v, '9.3f')}{fmt(s, '9.3f')}{fmt(tv, '9.3f')}\n")
         uvw = f"  u {fmt(e.get('u'), '+.3f')}  v {fmt(e.get('v'), '+.3f')}  w {fmt(e.get('w'), '+.3f')} m/s"
         r = f"r {fmt(deg(e.get('r')), '+.1f')} \u00b0/s"
-        att = f"phi {fmt(deg(e.get('phi')), '+.1f')}\u00b0  theta {fmt(deg(e.get('theta')), '+.1f')}\u00b0"
         age = f"fix age {fmt(e.get('fix_age_s'), '.2f')} s"
         if wide:
-            t.append(f"{uvw}  {r}\n  {att}  {age}")
+            t.append(f"{uvw}  {r}  {age}")
         else:
             t.append(f"{uvw}\n  {r}  {att}\n  {age}")
             t.append("  NOT VALID" if invalid else "", style="bold red")
@@ -318,16 +320,28 @@ PARAMS = (Param("x_d", "setpoint", "m", 0.1), Param("psi_d_deg", "setpoint", "de
           Param("kx", "gains", "1/s", 0.05), Param("kz", "gains", "1/s", 0.05),
           Param("kpsi", "gains", "1/s", 0.05), Param("ku", "gains", "N s/m", 0.1),
           Param("kv", "gains", "N s/m", 0.1), Param("kw", "gains", "N s/m", 0.1),
-          Param("kr", "gains", "N m s/rad", 0.1))
+          Param("kr", "gains", "N m s/rad", 0.1), Param("ki_x", "gains", "N/(m s)", 0.1),
+          Param("ki_y", "gains", "N/m", 0.1), Param("ki_z", "gains", "N/(m s)", 0.1))
 
 
 class TuningTable(TextPanel):
     """Setpoints and gains as the core applies them (from telemetry), the selection and steps.
 
-    Narrow (under 48 columns): no 'start' column; the units stay whole.
+    One row per setpoint and gain, except the three integral gains (``ki_x ki_y ki_z``), which
+    share the last row ("ki x y z", three values; the selected one reversed, its unit and step
+    shown): that keeps the right column within 160x50. Narrow (under 48 columns): no 'start'
+    column; the units stay whole.
     """
 
     WIDTH_AWARE = True
+    #: parameters that share the last row
+    SHARED = ("ki_x", "ki_y", "ki_z")
+
+    @classmethod
+    def row_of(cls, index: int) -> int:
+        """Display row (0 = the header) of ``PARAMS[index]``."""
+        first_shared = len(PARAMS) - len(cls.SHARED)
+        return 1 + min(index, first_shared)
 
     def show(self, tel: dict | None, selected: int, steps: dict[str, float], start: dict) -> None:
         w = self.size.width
@@ -335,16 +349,36 @@ class TuningTable(TextPanel):
         t = Text()
         head = f"{'setpoint / gain':<21}{'core':>10}" + (f"{'start':>10}" if wide else "") + f"{'step':>9}"
         t.append(head + "\n", style="bold underline")
-        for i, p in enumerate(PARAMS):
+
+        def value(p):
             v = ((tel or {}).get(p.table) or {}).get(p.key)
             s0 = start.get(p.key)
+            return v, s0, v is not None and s0 is not None and abs(v - s0) > 1e-12
+
+        shared = [i for i, p in enumerate(PARAMS) if p.key in self.SHARED]
+        for i, p in enumerate(PARAMS):
+            if i in shared:
+                continue
+            v, s0, changed = value(p)
             mark = "\u25b6 " if i == selected else "  "
-            changed = v is not None and s0 is not None and abs(v - s0) > 1e-12
             style = "reverse" if i == selected else ""
             t.append(f"{mark}{p.key:<10}{p.unit:>9}", style=style)
             t.append(f"{fmt(v, '10.4g')}", style=(style + " bold yellow") if changed else style)
             t.append((f"{fmt(s0, '10.4g')}" if wide else "") + f"{steps[p.key]:9.3g}", style=style)
             t.append("\n")
+        if shared:
+            on = selected in shared
+            cur = PARAMS[selected] if on else PARAMS[shared[0]]
+            # wide: unit, then the three values in the core and start columns; narrow: the
+            # values where the unit and core columns are
+            t.append(f"{chr(0x25b6) + ' ' if on else '  '}{'ki x y z':<10}"
+                     + (f"{cur.unit:>9}  " if wide else " "), style="bold" if on else "")
+            for i in shared:
+                v, _, changed = value(PARAMS[i])
+                style = ("reverse" if i == selected else "") + (" bold yellow" if changed else "")
+                t.append(" ")
+                t.append(f"{fmt(v, '5.3g')}", style=style.strip())
+            t.append(f"{steps[cur.key]:9.3g}", style="bold" if on else "")
         t.rstrip()
         self.set_text(t)
 
