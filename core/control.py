@@ -709,9 +709,9 @@ class WallFollower:
         self._gains = gains or Gains()
         self._setpoint = setpoint or Setpoint()
         self._out = np.zeros(24)
-        self._I = np.zeros(3)       # integrals of e_x (m s), e_ydot (m), e_z (m s)
+        self._I = [0.0, 0.0, 0.0]   # integrals of e_x (m s), e_ydot (m), e_z (m s)
         self._fi = np.zeros(3)      # ki * I, N: the force added is -J1^T of it, at CO
-        self._sat = np.zeros(3, bool)
+        self._sat = [False, False, False]
         self._pack()
 
     def _pack(self) -> None:
@@ -752,7 +752,7 @@ class WallFollower:
     @property
     def integral(self) -> np.ndarray:
         """(3,) the integrals of e_x (m s), e_ydot (m) and e_z (m s); a copy."""
-        return self._I.copy()
+        return np.array(self._I)
 
     @property
     def integral_force(self) -> np.ndarray:
@@ -762,32 +762,33 @@ class WallFollower:
 
     def reset_integral(self) -> None:
         """Clear the integrators (the engine does so when disarmed)."""
-        self._I[:] = 0.0
+        self._I = [0.0, 0.0, 0.0]
         self._fi[:] = 0.0
-        self._sat[:] = False
+        self._sat = [False, False, False]
 
     def integrate(self, errors: tuple, dt: float, axes: tuple = (True, True, True)) -> None:
         """Advance the integrators by ``dt`` (s) with ``errors`` = (e_x in {I} sign, m;
         e_ydot, m/s; e_z, m), only on ``axes`` and within the band (see the class docstring),
-        then recompute the clipped integral force."""
+        then recompute the clipped integral force. (Plain floats: this runs every tick.)"""
         g = self._gains
         ki = (g.ki_x, g.ki_y, g.ki_z)
         tau_max = self._model.tau_max
+        I, fi = self._I, self._fi
         for k in range(3):
             if ki[k] <= 0.0:
-                self._I[k] = 0.0
+                I[k] = 0.0
+                fi[k] = 0.0
                 continue
             e = float(errors[k])
-            if axes[k] and dt > 0.0 and math.isfinite(e) and abs(e) < INTEGRAL_BAND[k] \
-                    and not self._sat[k]:
-                self._I[k] += e * dt
+            if axes[k] and dt > 0.0 and abs(e) < INTEGRAL_BAND[k] and not self._sat[k]:
+                I[k] += e * dt  # (a NaN error fails the band test)
             lim = INTEGRAL_LIMIT_FRACTION * float(tau_max[k]) / ki[k]
-            self._I[k] = min(lim, max(-lim, self._I[k]))
-        self._fi[:] = np.array(ki) * self._I
+            I[k] = min(lim, max(-lim, I[k]))
+            fi[k] = ki[k] * I[k]
 
     def note_saturation(self, saturated) -> None:
         """Record which of X, Y, Z were clipped this tick (integration pauses on those)."""
-        self._sat[:] = np.asarray(saturated, bool)[:3]
+        self._sat = [bool(saturated[0]), bool(saturated[1]), bool(saturated[2])]
 
     def step(self, x: float, psi: float, z: float, phi: float, theta: float,
              u: float, v: float, w: float, r: float, dt: float = 0.0) -> ControlOutput:
@@ -808,7 +809,7 @@ class WallFollower:
         _follow(float(x), float(psi), float(z), float(phi), float(theta), float(u), float(v),
                 float(w), float(r), self._p, self._model.packed, self._fi, o)
         fi = -self._fi  # the force applied this tick, {I}
-        self.note_saturation(o[8:11] > 0.5)
+        self._sat = [o[8] > 0.5, o[9] > 0.5, o[10] > 0.5]
         if dt > 0.0:
             self.integrate((-o[20], o[23], o[22]), dt)
         return ControlOutput(o[0:4].copy(), o[4:8].copy(), o[8:12] > 0.5,

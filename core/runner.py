@@ -249,12 +249,16 @@ def _wrap(a: float) -> float:
     return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
-def write_csv(path: str, series: np.ndarray, modes: list[str]) -> None:
+def open_csv(path: str):
+    """``path`` opened for a CSV writer; ValueError naming ``--csv`` and the path if it cannot."""
     try:
-        fh = open(path, "w", newline="", encoding="utf-8")
+        return open(path, "w", newline="", encoding="utf-8")
     except OSError as exc:
         raise ValueError(f"--csv: cannot write {path!r}: {exc}") from None
-    with fh:
+
+
+def write_csv(path: str, series: np.ndarray, modes: list[str]) -> None:
+    with open_csv(path) as fh:
         wr = csv.writer(fh)
         wr.writerow(CSV_COLUMNS)
         for row, mode in zip(series, modes):

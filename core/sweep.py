@@ -622,11 +622,8 @@ CSV_METRICS = ("ex_max_m", "epsi_max_deg", "ez_max_m", "eydot_max_mps", "ex_rms_
 
 def write_csv(path: str, results: Sequence[CaseResult], factors: Sequence[Factor], bounds: Bounds) -> None:
     """One row per case and seed: case, label, seed, factor values, metrics, verdicts."""
-    try:
-        fh = open(path, "w", newline="", encoding="utf-8")
-    except OSError as exc:
-        raise ValueError(f"--csv: cannot write {path!r}: {exc}") from None
-    with fh:
+    from core.runner import open_csv
+    with open_csv(path) as fh:
         wr = csv.writer(fh)
         wr.writerow(["case", "label", "seed", *(f.name for f in factors), *CSV_METRICS,
                      "seed_result", "case_result", "error"])
@@ -677,27 +674,20 @@ def parse_seeds(text: str) -> list[int]:
     return seeds
 
 
-def _positive_int(opt: str) -> Callable[[str], int]:
+def _int_at_least(lo: int, opt: str) -> Callable[[str], int]:
+    """argparse type: an integer >= ``lo`` ("a positive" / "a non-negative integer")."""
+    what = "a positive integer" if lo == 1 else "a non-negative integer" if lo == 0 else f"an integer >= {lo}"
+
     def conv(s: str) -> int:
         try:
             v = int(s)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"{s!r} is not a positive integer") from None
-        if v < 1:
-            raise argparse.ArgumentTypeError(f"{s!r} is not a positive integer")
+            raise argparse.ArgumentTypeError(f"{s!r} is not {what}") from None
+        if v < lo:
+            raise argparse.ArgumentTypeError(f"{s!r} is not {what}")
         return v
     conv.__name__ = opt
     return conv
-
-
-def _nonneg_int(s: str) -> int:
-    try:
-        v = int(s)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{s!r} is not a non-negative integer") from None
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"{s!r} is not a non-negative integer")
-    return v
 
 
 def _duration(s: str) -> float:
@@ -720,9 +710,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--single", action="store_true",
                     help="nominal, then each factor at its two extremes, others nominal (the default "
                          "when --lhs is not given)")
-    ap.add_argument("--lhs", type=_positive_int("--lhs"), default=None, metavar="N",
+    ap.add_argument("--lhs", type=_int_at_least(1, "--lhs"), default=None, metavar="N",
                     help="N Latin-hypercube samples over all factors together")
-    ap.add_argument("--lhs-seed", type=_nonneg_int, default=1, metavar="S",
+    ap.add_argument("--lhs-seed", type=_int_at_least(0, "--lhs-seed"), default=1, metavar="S",
                     help="seed of the Latin hypercube (default 1)")
     ap.add_argument("--factors", default=None, metavar="A,B,...",
                     help=f"sweep only these factors (others nominal); known: {', '.join(FACTOR_NAMES)}")
@@ -735,7 +725,7 @@ def main(argv: list[str] | None = None) -> int:
                          "paper-calm's for a TOML file)")
     ap.add_argument("--json", metavar="PATH|-", default=None, help="write every case and seed as JSON ('-' = stdout)")
     ap.add_argument("--csv", metavar="PATH", default=None, help="write one row per case and seed")
-    ap.add_argument("--jobs", type=_positive_int("--jobs"), default=1, metavar="N",
+    ap.add_argument("--jobs", type=_int_at_least(1, "--jobs"), default=1, metavar="N",
                     help="run cases in N processes (default 1)")
     try:
         args = ap.parse_args(argv)
