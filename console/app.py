@@ -439,6 +439,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--speed", type=float, default=1.0, help="simulated seconds per wall second")
     p.add_argument("--seed", type=int, default=None, help="simulator seed")
     p.add_argument("--no-arm", action="store_true", help="do not arm the simulated vehicle at start")
+    p.add_argument("--record", metavar="PATH", help="the embedded core records the session (JSON "
+                   "lines; `sonarservo export PATH OUT.mcap` for Foxglove)")
     return p
 
 
@@ -449,8 +451,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"sonarservo console: {msg}", file=sys.stderr)
         return 2
 
-    if args.connect and (args.scenario or args.link):
-        return fail("--connect attaches to a running core: no --scenario/--link with it")
+    if args.connect and (args.scenario or args.link or args.record):
+        return fail("--connect attaches to a running core: no --scenario/--link/--record with it "
+                    "(record with `sonarservo core --record`)")
     if args.scenario and args.link:
         return fail("give --scenario or --link, not both")
     if not (0 < args.speed <= 1000) or (args.link and args.speed != 1.0):
@@ -468,7 +471,8 @@ def main(argv: list[str] | None = None) -> int:
         os.close(fd)
         proc, address = start_core_process(args.scenario or "paper-calm", args.link, speed=args.speed,
                                            arm=not args.no_arm and not args.link, seed=args.seed,
-                                           log_path=log)
+                                           log_path=log,
+                                           extra=["--record", args.record] if args.record else None)
         # wait (up to 20 s) for the core to say it listens; one that cannot start (bad
         # scenario, link file, defaults) fails here with its message, before any UI
         end = time.monotonic() + 20.0

@@ -341,7 +341,10 @@ class Engine:
         else:
             self.fixes_rejected += 1
         if self.recorder is not None:
-            self.recorder.write("fix", fix.t, self._fix_dict(fix))
+            # the record keeps the first returns the fit saw (telemetry does not: frames do)
+            self.recorder.write("fix", fix.t, {**self._fix_dict(fix),
+                                               "points": np.round(fix.points.astype(np.float64), 4),
+                                               "points_inlier": fix.inlier_mask})
 
     def _nav_problem(self, t: float) -> str | None:
         for dev in NAV_DEVICES:

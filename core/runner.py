@@ -10,7 +10,7 @@ the estimate) from ``settle_s`` on: errors of the sonar-to-wall distance x, the 
 yaw psi, the depth z of CO, and the along-wall velocity of the sonar point (1 s moving
 averages for ``eydot``), each against the setpoint in force at that time.
 
-``--record`` writes the :mod:`core.recorder` log, each fix with its first-return points;
+``--record`` writes the :mod:`core.recorder` log (each fix with its first-return points);
 ``--mcap`` exports that recording for Foxglove at the end of the run (:mod:`core.export`).
 """
 from __future__ import annotations
@@ -74,23 +74,12 @@ def _moving_average(a: np.ndarray, n: int) -> np.ndarray:
 
 
 class _RunRecorder:
-    """The run's recorders as one, each ``fix`` record with the points it was fitted to.
-
-    The engine records a fix's fit (x, psi, inliers, ...) but not its first returns; they are
-    added here from ``engine.last_fix`` (set just before the engine records the fix), as
-    ``points`` ([X forward, Y starboard], m, to 0.1 mm) and ``points_inlier``.
-    """
+    """The run's recorders (the ``--record`` log and, for ``--mcap``, a temporary one) as one."""
 
     def __init__(self, recorders: list) -> None:
         self.recorders = recorders
-        self.engine: Any = None
 
     def write(self, kind: str, t: float, payload: dict | None = None) -> None:
-        if kind == "fix" and payload is not None and self.engine is not None:
-            fix = self.engine.last_fix
-            if fix is not None and payload.get("t") == float(fix.t):
-                payload = {**payload, "points": np.round(fix.points.astype(np.float64), 4),
-                           "points_inlier": fix.inlier_mask}
         for rec in self.recorders:
             rec.write(kind, t, payload)
 
@@ -160,7 +149,6 @@ def _run(scenario: Any, seed: int | None, duration: float | None, record: str | 
     rec = _RunRecorder([Recorder(p) for p in (record, extra_record) if p]) if record or extra_record else None
     engine = Engine(link, cfg, truth=truth, recorder=rec)
     if rec is not None:
-        rec.engine = engine
         rec.write("header", 0.0, {"scenario": sc.name, "source": sc.source, "seed": seed,
                                   "duration_s": dur, "settle_s": settle})
     ack = engine.command({"op": "arm"})

@@ -46,8 +46,9 @@ TELEMETRY_HZ = 10.0
 
 # --------------------------------------------------------------------------- building a core
 def make_engine(scenario: str | None, link_file: str | None, seed: int | None,
-                defaults_file: Path | None) -> tuple[Any, Any, bool]:
-    """Build (engine, link, is_sim), applying the defaults file if it exists."""
+                defaults_file: Path | None, recorder: Any = None) -> tuple[Any, Any, bool]:
+    """Build (engine, link, is_sim), applying the defaults file if it exists; ``recorder``
+    (a :class:`core.recorder.Recorder`) gets everything the engine sees and does."""
     from core.engine import Engine, EngineConfig
 
     truth = None
@@ -68,7 +69,7 @@ def make_engine(scenario: str | None, link_file: str | None, seed: int | None,
             return {"x": x, "psi_deg": math.degrees(psi), "z": z, "ydot": ydot}
     if defaults_file is not None and defaults_file.is_file():
         cfg = apply_defaults(cfg, load_defaults(defaults_file), f"defaults file {defaults_file}")
-    return Engine(link, cfg, truth=truth), link, is_sim
+    return Engine(link, cfg, truth=truth, recorder=recorder), link, is_sim
 
 
 # --------------------------------------------------------------------------- serving
@@ -305,6 +306,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--rt-priority", type=int, default=20, metavar="N",
                    help="run the control loop SCHED_FIFO at priority N where permitted (falls back "
                         "to nice -10, then normal); 0 = normal scheduling (default 20)")
+    p.add_argument("--record", metavar="PATH",
+                   help="write everything the engine sees and does as JSON lines (core/recorder.py; "
+                        "`sonarservo export PATH OUT.mcap` opens it in Foxglove)")
     p.add_argument("--exit-with-parent", action="store_true",
                    help="stop when the process that started this core dies (embedded cores)")
     return p
@@ -346,14 +350,30 @@ def main(argv: list[str] | None = None) -> int:
         return fail(f"refusing to listen on {addr.host} (not loopback) without an authkey: "
                     "pass --authkey-file")
     dfile = defaults_path(args.defaults)
+    rec = None
+    if args.record:
+        from core.recorder import Recorder
+        try:
+            rec = Recorder(args.record)
+        except ValueError as e:
+            return fail(str(e))
     try:
-        engine, link, is_sim = make_engine(args.scenario, args.link, args.seed, dfile)
+        engine, link, is_sim = make_engine(args.scenario, args.link, args.seed, dfile, rec)
     except Exception as e:  # scenario / link file / defaults errors name their source
+        if rec is not None:
+            rec.close()
         return fail(str(e))
+    if rec is not None:
+        rec.write("header", engine.t, {
+            "source": "sonarservo core", "scenario": (args.scenario or "paper-calm") if is_sim else None,
+            "link": args.link, "seed": args.seed, "speed": args.speed,
+            "started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())})
     try:
         server = CoreServer(args.listen, key)
     except ChannelError as e:
         link.close()
+        if rec is not None:
+            rec.close()
         return fail(str(e))
     if args.arm:
         ack = engine.command({"op": "arm"})
@@ -387,6 +407,8 @@ def main(argv: list[str] | None = None) -> int:
             pass
         link.close()
         server.close()
+        if rec is not None:
+            rec.close()
     return 0
 
 

@@ -190,3 +190,41 @@ def test_cli_bad_input_one_line_rc2_and_no_output(run, tmp_path, bad, needle):
     assert err.startswith(f"sonarservo export: {rec}: ") and needle in err
     assert not out.exists()
     assert sorted(f.name for f in tmp_path.iterdir()) == ([] if bad is None else ["bad.jsonl"])
+
+
+def test_core_session_recorded_with_record_exports_to_mcap(tmp_path):
+    """`sonarservo core --record`: a served session (here 4 s of warm-up, then serving)
+    lands in the same JSON lines as `run --record`, fix points included, and exports."""
+    import signal
+    import time as _time
+
+    from core.server import start_core_process
+    rec, out = tmp_path / "session.jsonl", tmp_path / "session.mcap"
+    log = tmp_path / "core.log"
+    proc, _ = start_core_process("paper-calm", arm=True, seed=2, log_path=log,
+                                 extra=["--warmup", "4", "--hold", "--record", str(rec)])
+    try:
+        end = _time.monotonic() + 60.0
+        while "listening on" not in (log.read_text() if log.exists() else ""):
+            assert proc.poll() is None, log.read_text()
+            assert _time.monotonic() < end, "core did not start"
+            _time.sleep(0.1)
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(timeout=20)
+    lines = [json.loads(x) for x in rec.read_text().splitlines()]
+    kinds = [x["kind"] for x in lines]
+    assert kinds[0] == "header" and lines[0]["source"] == "sonarservo core"
+    assert kinds.count("tick") == 200                      # 4 s at 50 Hz
+    fixes = [x for x in lines if x["kind"] == "fix"]
+    assert len(fixes) >= 7 and all(len(f["points"]) == len(f["points_inlier"]) for f in fixes)
+    assert all(len(f["points"]) >= 20 for f in fixes if f["accepted"])  # min_inliers
+    assert any(x["kind"] == "mode" and x["to"] == "SERVOING" for x in lines)
+    r = subprocess.run([sys.executable, "-m", "core.cli", "export", str(rec), str(out)],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    with open(out, "rb") as fh:
+        counts = {}
+        for _, channel, _ in make_reader(fh).iter_messages():
+            counts[channel.topic] = counts.get(channel.topic, 0) + 1
+    assert counts["/sonarservo/tick"] == 200 and counts["/sonarservo/fix"] == len(fixes)
