@@ -221,12 +221,14 @@ def test_gcs_heartbeat_loss_disarms(pair):
     assert wait_for(lambda: veh.gcs_seen, 1.5)
     # stop only the heartbeat: keep MANUAL_CONTROL flowing
     ap.heartbeat_period = 1e9
-    t_last = ap._last_hb_sent
-    t_end = time.monotonic() + 3.0
+    t_end = time.monotonic() + 4.0
     while veh.armed and time.monotonic() < t_end:
         ap.send_tau(np.array([5.0, 0, 0, 0]))
         time.sleep(0.1)
     t_disarm = next(t for t, e in veh.events if "GCS heartbeat" in e)
+    # timed from the last heartbeat the vehicle received: one already due under the old
+    # period can still go out after the change (seen in CI: disarm 2.5 s after the change)
+    t_last = veh.last_gcs_hb_t
     assert 1.45 <= t_disarm - t_last <= 1.8, t_disarm - t_last
     assert wait_for(lambda: not ap.armed, 1.5)
 
