@@ -689,16 +689,18 @@ class WallFollower:
     ``setpoint``, ``gains`` and ``model`` may be reassigned at any time (the engine does so on
     operator commands); the packed parameter vector follows.
 
-    Integral action (gains ``ki_x``, ``ki_y``, ``ki_z``; off by default): the integrals of
-    the distance error ``e_x`` ({I} sign, m s), of the along-wall speed error (m) and of the
-    depth error (m s) add ``- J1^T [ki_x I_x, ki_y I_y, ki_z I_z]`` to eq. 8's X, Y, Z (a
-    force at CO: applied at the sonar, as eq. 8's position term is, its moment would turn the
-    vehicle off the wall to cancel a sway bias). Each integrator advances (explicit Euler, ``dt`` of
-    :meth:`step`) only while its error is inside :data:`INTEGRAL_BAND` and its axis was not
-    saturated on the previous tick, and its force is clipped to
-    :data:`INTEGRAL_LIMIT_FRACTION` of that axis' limit (conditional integration with a
-    clamp: no wind-up on the approach or against saturation). :meth:`reset_integral` clears
-    them; a gain set to 0 clears its integrator.
+    Integral action (gains ``ki_x``, ``ki_y``, ``ki_z``, on in the default :class:`Gains`;
+    0 turns each off): the integrals of the distance error ``e_x`` ({I} sign, m s), of the
+    along-wall speed error (m) and of the depth error (m s) add
+    ``- J1^T [ki_x I_x, ki_y I_y, ki_z I_z]`` to eq. 8's X, Y, Z (a force at CO: applied at
+    the sonar, as eq. 8's position term is, its moment would turn the vehicle off the wall to
+    cancel a sway bias). Each integrator advances (explicit Euler, ``dt`` of :meth:`step`)
+    only while its error is inside :data:`INTEGRAL_BAND` and its axis was not saturated on
+    the previous tick, and its force is clipped to :data:`INTEGRAL_LIMIT_FRACTION` of that
+    axis' limit (conditional integration with a clamp: no wind-up on the approach or against
+    saturation). :meth:`reset_integral` clears them; a gain set to 0 clears its integrator.
+    ``step`` without ``dt`` (as the closed-loop tests of the paper's eq. 8 call it) leaves
+    them at zero.
     """
 
     def __init__(self, model: NominalModel, gains: Gains | None = None,
