@@ -40,6 +40,7 @@ from core.fusion import Estimate, WallEstimator
 from core.link import Link
 from core.messages import (AttitudeSample, AutopilotState, DepthSample, DvlSample, GyroSample,
                            SonarFrame)
+from core.recorder import jsonable
 
 DISARMED, SEARCHING, SERVOING, LOST_WALL, FAILSAFE = ("DISARMED", "SEARCHING", "SERVOING",
                                                       "LOST WALL", "FAILSAFE")
@@ -481,7 +482,7 @@ class Engine:
         """
         ack = self._command(cmd)
         if self.recorder is not None:
-            self.recorder.write("command", self.t, {"command": _jsonable(cmd), "ack": ack})
+            self.recorder.write("command", self.t, {"command": jsonable(cmd), "ack": ack})
         return ack
 
     def _command(self, cmd: Any) -> dict:
@@ -583,7 +584,7 @@ class Engine:
 
     def _params_dict(self) -> dict:
         return {"setpoint": self.follower.setpoint.as_dict(), "gains": self.follower.gains.as_dict(),
-                "detector": _jsonable(self.detector.config.as_dict())}
+                "detector": jsonable(self.detector.config.as_dict())}
 
     def _defaults_toml(self) -> str:
         lines = ["# sonarservo defaults saved by the engine", "[setpoint]"]
@@ -638,7 +639,7 @@ class Engine:
             "t": self.t, "mode": self.mode, "mode_reason": self.mode_reason, "armed": self.armed,
             "estimate": self._estimate_dict(self.estimate), "fix": self._fix_dict(self.last_fix),
             "setpoint": self.follower.setpoint.as_dict(), "gains": self.follower.gains.as_dict(),
-            "detector": _jsonable(self.detector.config.as_dict()),
+            "detector": jsonable(self.detector.config.as_dict()),
             "errors": {k: _f(v) for k, v in self.errors.items()},
             "tau": [float(a) for a in self.tau], "tau_max": [float(a) for a in self.model.tau_max],
             "tau_i": [float(a) for a in self.tau_i],
@@ -658,15 +659,3 @@ def _finite(v: Any) -> float:
     return v if math.isfinite(v) else 0.0
 
 
-def _jsonable(obj: Any) -> Any:
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, (np.floating, float)):
-        return _f(obj)
-    if isinstance(obj, (np.integer,)):
-        return int(obj)
-    if isinstance(obj, (str, int, bool)) or obj is None:
-        return obj
-    return repr(obj)

@@ -16,13 +16,16 @@ from typing import IO, Any
 import numpy as np
 
 
-def _clean(obj: Any) -> Any:
+def jsonable(obj: Any) -> Any:
+    """``obj`` as strict-JSON values: numpy scalars and arrays to Python ones, NaN/inf to None,
+    dict keys to str, tuples to lists, anything else to its repr (used by the recorder, the
+    engine's telemetry and the sweep's JSON)."""
     if isinstance(obj, dict):
-        return {str(k): _clean(v) for k, v in obj.items()}
+        return {str(k): jsonable(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
-        return [_clean(v) for v in obj]
+        return [jsonable(v) for v in obj]
     if isinstance(obj, np.ndarray):
-        return _clean(obj.tolist())
+        return jsonable(obj.tolist())
     if isinstance(obj, (bool, np.bool_)):
         return bool(obj)
     if isinstance(obj, (int, np.integer)):
@@ -58,9 +61,9 @@ class Recorder:
         self.lines = 0
 
     def write(self, kind: str, t: float, payload: dict | None = None) -> None:
-        rec = {"t": _clean(t), "kind": kind}
+        rec = {"t": jsonable(t), "kind": kind}
         if payload:
-            rec.update(_clean(payload))
+            rec.update(jsonable(payload))
         self._fh.write(json.dumps(rec, separators=(",", ":")) + "\n")
         self.lines += 1
 

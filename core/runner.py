@@ -28,6 +28,8 @@ from typing import Any
 
 import numpy as np
 
+from core.recorder import jsonable
+
 LEVER_X = 0.35
 
 CSV_COLUMNS = ("t", "mode", "x_true", "x_est", "x_d", "psi_true_deg", "psi_est_deg", "psi_d_deg",
@@ -273,10 +275,6 @@ def format_summary(s: dict) -> str:
     return "\n".join(lines)
 
 
-def _json_safe(d: dict) -> dict:
-    return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in d.items()}
-
-
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(
         prog="sonarservo run",
@@ -321,13 +319,13 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     s = res["summary"]
     if args.json == "-":
-        print(json.dumps(_json_safe(s), indent=1))
+        print(json.dumps(jsonable(s), indent=1))
     else:
         print(format_summary(s))
         if args.json:
             try:
                 with open(args.json, "w", encoding="utf-8") as fh:
-                    json.dump(_json_safe(s), fh, indent=1)
+                    json.dump(jsonable(s), fh, indent=1)
             except OSError as exc:
                 print(f"sonarservo run: --json: cannot write {args.json!r}: {exc}", file=sys.stderr)
                 return 2

@@ -44,6 +44,8 @@ from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
+from core.recorder import jsonable
+
 PROG = "sonarservo sweep"
 
 
@@ -577,16 +579,6 @@ def summary_line(results: Sequence[CaseResult]) -> str:
     return f"{s}; first to fail: {what} ({first.failures[0].text()}{extra})"
 
 
-def _clean(v: Any) -> Any:
-    if isinstance(v, float):
-        return v if math.isfinite(v) else None
-    if isinstance(v, dict):
-        return {k: _clean(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [_clean(x) for x in v]
-    return v
-
-
 def to_json(scenario: Any, results: Sequence[CaseResult], *, seeds: Sequence[int], bounds: Bounds,
             factors: Sequence[Factor], duration: float | None, lhs_seed: int | None,
             wall_time_s: float, jobs: int) -> dict:
@@ -612,7 +604,7 @@ def to_json(scenario: Any, results: Sequence[CaseResult], *, seeds: Sequence[int
         "first_to_fail": None if first is None else first.case.index,
         "summary": summary_line(results), "wall_time_s": wall_time_s,
     }
-    return _clean(doc)
+    return jsonable(doc)
 
 
 CSV_METRICS = ("ex_max_m", "epsi_max_deg", "ez_max_m", "eydot_max_mps", "ex_rms_m", "epsi_rms_deg",
