@@ -1,4 +1,4 @@
-"""Shared test fixtures: where the project's reference material lives."""
+"""Test fixtures: the real recordings and reference files the tests read (tests/data/)."""
 from __future__ import annotations
 
 import os
@@ -7,15 +7,15 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-SHARED = Path(os.environ.get("SONARSERVO_SHARED", REPO.parent / "shared"))
+#: real DVL and sonar recordings and the reference trajectory, with their origin and licences
+#: in tests/data/README.md; inside the repository, so a clone with nothing beside it passes
+DATA = REPO / "tests" / "data"
 
 
 @pytest.fixture(scope="session")
-def shared() -> Path:
-    """The shared/ folder beside the checkout (paper, specs, reference, data)."""
-    if not SHARED.is_dir():
-        pytest.fail(f"shared/ reference folder not found at {SHARED} (set SONARSERVO_SHARED)")
-    return SHARED
+def data_dir() -> Path:
+    """``tests/data/``: ``dvl/``, ``sonar/``, ``reference/`` (see its README.md)."""
+    return DATA
 
 
 @pytest.fixture(autouse=True, scope="session")

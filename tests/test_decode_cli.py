@@ -22,8 +22,8 @@ def run(capsys, *argv):
     return rc, [json.loads(x) for x in cap.out.splitlines()], cap.err
 
 
-def test_pd0_file_prints_one_json_object_per_ensemble(shared, capsys):
-    rc, recs, err = run(capsys, "pd0", str(shared / "data/dvl/adcp_auv_51.pd0"))
+def test_pd0_file_prints_one_json_object_per_ensemble(data_dir, capsys):
+    rc, recs, err = run(capsys, "pd0", str(data_dir / "dvl/adcp_auv_51.pd0"))
     assert rc == 0 and len(recs) == 51 and "51 records, 0 errors" in err
     r = recs[0]
     assert r["record"] == "Pd0Ensemble" and r["offset"] == 0
@@ -35,17 +35,17 @@ def test_pd0_file_prints_one_json_object_per_ensemble(shared, capsys):
     assert recs[1]["offset"] == 432
 
 
-def test_oculus_images_are_summarised_unless_full(shared, capsys):
-    rc, recs, _ = run(capsys, "oculus", str(shared / "data/sonar/three_pings_8bit.raw"))
+def test_oculus_images_are_summarised_unless_full(data_dir, capsys):
+    rc, recs, _ = run(capsys, "oculus", str(data_dir / "sonar/three_pings_8bit.raw"))
     assert rc == 0 and [r["ping_id"] for r in recs] == [415323, 415324, 415325]
     img = recs[0]["image"]
     assert img["shape"] == [703, 256] and img["dtype"] == "uint8" and 0 <= img["min"] <= img["mean"] <= img["max"] <= 255
-    rc, recs, _ = run(capsys, "oculus", str(shared / "data/sonar/one_ping_8bit.raw"), "--full")
+    rc, recs, _ = run(capsys, "oculus", str(data_dir / "sonar/one_ping_8bit.raw"), "--full")
     assert rc == 0 and len(recs[0]["image"]) == 703 and len(recs[0]["image"][0]) == 256
 
 
-def test_truncated_pd0_reports_file_offset_and_problem(shared, tmp_path, capsys):
-    data = (shared / "data/dvl/adcp_auv_51.pd0").read_bytes()
+def test_truncated_pd0_reports_file_offset_and_problem(data_dir, tmp_path, capsys):
+    data = (data_dir / "dvl/adcp_auv_51.pd0").read_bytes()
     p = tmp_path / "cut.pd0"
     p.write_bytes(data[:432 * 3 + 100])
     rc, recs, err = run(capsys, "pd0", str(p))
@@ -54,8 +54,8 @@ def test_truncated_pd0_reports_file_offset_and_problem(shared, tmp_path, capsys)
     assert "Traceback" not in err
 
 
-def test_corrupted_checksum_is_an_error_but_later_ensembles_still_print(shared, tmp_path, capsys):
-    data = bytearray((shared / "data/dvl/adcp_auv_51.pd0").read_bytes())
+def test_corrupted_checksum_is_an_error_but_later_ensembles_still_print(data_dir, tmp_path, capsys):
+    data = bytearray((data_dir / "dvl/adcp_auv_51.pd0").read_bytes())
     data[432 + 50] ^= 0xFF
     p = tmp_path / "bad.pd0"
     p.write_bytes(bytes(data))
@@ -64,12 +64,12 @@ def test_corrupted_checksum_is_an_error_but_later_ensembles_still_print(shared, 
     assert f"{p}: offset 432: PD0 checksum at offset 430" in err
 
 
-def test_missing_file_and_wrong_format_give_clear_errors(shared, tmp_path, capsys):
+def test_missing_file_and_wrong_format_give_clear_errors(data_dir, tmp_path, capsys):
     rc, recs, err = run(capsys, "pd0", str(tmp_path / "nope.pd0"))
     assert rc == 2 and recs == [] and f"{tmp_path / 'nope.pd0'}: no such file" in err
-    rc, recs, err = run(capsys, "oculus", str(shared / "data/dvl/ND072022.PD0"))
+    rc, recs, err = run(capsys, "oculus", str(data_dir / "dvl/ND072022.PD0"))
     assert rc == 1 and recs == [] and "offset 0: no 53 4F sync in 829 bytes" in err
-    rc, recs, err = run(capsys, "glf", str(shared / "data/dvl/ND072022.PD0"))
+    rc, recs, err = run(capsys, "glf", str(data_dir / "dvl/ND072022.PD0"))
     assert rc == 1 and "not a GLF file" in err
     rc, _, err = run(capsys, "nmea", "x")
     assert rc == 2 and "invalid choice" in err
@@ -100,16 +100,16 @@ def test_pd6_dsp3000_keller_glf_files(tmp_path, capsys):
     assert recs[0]["bin_m"] == pytest.approx(0.05)
 
 
-def test_sonarservo_entry_point_runs_decode(shared):
+def test_sonarservo_entry_point_runs_decode(data_dir):
     p = subprocess.run([sys.executable, "-m", "core.cli", "decode", "pd0",
-                        str(shared / "data/dvl/ND072022.PD0")], capture_output=True, text=True, timeout=60)
+                        str(data_dir / "dvl/ND072022.PD0")], capture_output=True, text=True, timeout=60)
     assert p.returncode == 0, p.stderr
     rec = json.loads(p.stdout.splitlines()[0])
     assert rec["bottom"]["velocity_mm_s"] == [-32768] * 4 and rec["bottom"]["velocity"] == [None] * 4
 
 
-def test_zero_padding_between_pd0_ensembles_is_a_warning_not_an_error(shared, tmp_path, capsys):
-    data = (shared / "data/dvl/adcp_auv_51.pd0").read_bytes()
+def test_zero_padding_between_pd0_ensembles_is_a_warning_not_an_error(data_dir, tmp_path, capsys):
+    data = (data_dir / "dvl/adcp_auv_51.pd0").read_bytes()
     p = tmp_path / "padded.pd0"
     p.write_bytes(b"".join(data[i:i + 432] + b"\x00\x00" for i in range(0, 432 * 4, 432)))
     rc, recs, err = run(capsys, "pd0", str(p))

@@ -1,5 +1,5 @@
 """Wall detection (core.detect, paper II-B-1) on frames rendered by sim.sonar and on a real
-Oculus ping from shared/data."""
+Oculus ping from tests/data/sonar/."""
 from __future__ import annotations
 
 import math
@@ -157,10 +157,10 @@ def test_compare_fits_off_runs_only_the_driving_fit_with_the_same_fix():
 
 
 # ------------------------------------------------------------------------------ real data
-def test_real_oculus_ping_wall_at_leading_edge_of_bright_band(shared):
+def test_real_oculus_ping_wall_at_leading_edge_of_bright_band(data_dir):
     from core.protocols.oculus import decode_simple_ping, to_sonar_frame
 
-    raw = (shared / "data" / "sonar" / "one_ping_8bit.raw").read_bytes()
+    raw = (data_dir / "sonar" / "one_ping_8bit.raw").read_bytes()
     frame = to_sonar_frame(decode_simple_ping(raw), t=12.5)
     assert frame.image.shape == (703, 256)
     fix = WallDetector().detect(frame)

@@ -42,8 +42,8 @@ def gyro_pair(tmp_path):
 
 
 @pytest.fixture
-def adcp(shared) -> bytes:
-    return (shared / "data" / "dvl" / "adcp_auv_51.pd0").read_bytes()
+def adcp(data_dir) -> bytes:
+    return (data_dir / "dvl" / "adcp_auv_51.pd0").read_bytes()
 
 
 def test_gyro_sends_rrr_on_open_and_decodes_split_records_with_sign(tmp_path):
@@ -295,8 +295,8 @@ def synthetic_frame(t=0.0, n_bins=400, n_beams=256, range_start=0.3, bin_m=0.02)
                       range_start=range_start, bin_m=bin_m)
 
 
-def test_oculus_client_fires_then_decodes_real_capture_split_with_garbage(shared):
-    raw = (shared / "data" / "sonar" / "three_pings_8bit.raw").read_bytes()
+def test_oculus_client_fires_then_decodes_real_capture_split_with_garbage(data_dir):
+    raw = (data_dir / "sonar" / "three_pings_8bit.raw").read_bytes()
     srv = socket.socket()
     srv.bind(("127.0.0.1", 0))
     srv.listen(1)

@@ -22,9 +22,9 @@ def _ref_tau(t: float) -> np.ndarray:
 
 
 @pytest.fixture(scope="module")
-def reference(shared):
-    meta = json.loads((shared / "reference" / "pvs_nessie_openloop_40s.json").read_text())
-    csv = np.loadtxt(shared / "reference" / "pvs_nessie_openloop_40s.csv", delimiter=",", skiprows=1)
+def reference(data_dir):
+    meta = json.loads((data_dir / "reference" / "pvs_nessie_openloop_40s.json").read_text())
+    csv = np.loadtxt(data_dir / "reference" / "pvs_nessie_openloop_40s.csv", delimiter=",", skiprows=1)
     return meta["params"], csv
 
 

@@ -1,4 +1,4 @@
-"""Oculus SimplePingResult / SimpleFire against the liboculus captures in shared/data/sonar/."""
+"""Oculus SimplePingResult / SimpleFire against the liboculus captures in tests/data/sonar/."""
 from __future__ import annotations
 
 import math
@@ -14,8 +14,8 @@ from core.protocols.oculus import (
 )
 
 
-def test_one_ping_decodes_to_256_by_703_with_stated_fields(shared):
-    data = (shared / "data/sonar/one_ping_8bit.raw").read_bytes()
+def test_one_ping_decodes_to_256_by_703_with_stated_fields(data_dir):
+    data = (data_dir / "sonar/one_ping_8bit.raw").read_bytes()
     p = decode_simple_ping(data)
     assert p.header.source_id == 7892 and p.header.msg_version == 0 and p.version == 1
     assert p.header.payload_size == 182000 and p.message_size == 182016 == len(data)
@@ -34,8 +34,8 @@ def test_one_ping_decodes_to_256_by_703_with_stated_fields(shared):
     np.testing.assert_array_equal(p.image.ravel(), np.frombuffer(data, np.uint8, offset=2048))
 
 
-def test_bright_band_between_0_6_and_1_0_m(shared):
-    p = decode_simple_ping((shared / "data/sonar/one_ping_8bit.raw").read_bytes())
+def test_bright_band_between_0_6_and_1_0_m(data_dir):
+    p = decode_simple_ping((data_dir / "sonar/one_ping_8bit.raw").read_bytes())
     f = to_sonar_frame(p, t=10.0)
     assert f.source == "oculus" and f.t == 10.0 and f.range_start == 0.0
     assert f.image.shape == (703, 256) and f.bearings.shape == (256,)
@@ -44,8 +44,8 @@ def test_bright_band_between_0_6_and_1_0_m(shared):
     assert 0.6 <= peak_range <= 1.0
 
 
-def test_three_pings_have_ids_415323_to_415325(shared):
-    data = (shared / "data/sonar/three_pings_8bit.raw").read_bytes()
+def test_three_pings_have_ids_415323_to_415325(data_dir):
+    data = (data_dir / "sonar/three_pings_8bit.raw").read_bytes()
     s = OculusStream()
     out = s.feed(data)
     assert [p.ping_id for p in out] == [415323, 415324, 415325]
@@ -53,8 +53,8 @@ def test_three_pings_have_ids_415323_to_415325(shared):
     assert s.errors == 0 and s.skipped_bytes == 0
 
 
-def test_stream_survives_split_at_every_point_garbage_and_corruption(shared):
-    one = (shared / "data/sonar/one_ping_8bit.raw").read_bytes()
+def test_stream_survives_split_at_every_point_garbage_and_corruption(data_dir):
+    one = (data_dir / "sonar/one_ping_8bit.raw").read_bytes()
     bad = bytearray(one)
     struct.pack_into("<I", bad, 114, 12345)  # imageSize wrong -> decode error
     data = b"\x53\x4f\x00" + b"junk" + one + bytes(bad) + b"\x00" * 5 + one
@@ -75,8 +75,8 @@ def test_stream_survives_split_at_every_point_garbage_and_corruption(shared):
     assert len(got) == 1 and got[0].ping_id == ref.ping_id and s2.errors == 0
 
 
-def test_corrupted_image_size_is_named(shared):
-    bad = bytearray((shared / "data/sonar/one_ping_8bit.raw").read_bytes())
+def test_corrupted_image_size_is_named(data_dir):
+    bad = bytearray((data_dir / "sonar/one_ping_8bit.raw").read_bytes())
     struct.pack_into("<I", bad, 114, 12345)
     with pytest.raises(DecodeError, match=r"offset 114: imageSize 12345, expected 179968 \(703 ranges x 256 B"):
         decode_simple_ping(bad)
@@ -86,8 +86,8 @@ def test_corrupted_image_size_is_named(shared):
         decode_simple_ping(b"\x00" * 200)
 
 
-def test_real_ping_round_trips_through_encoder(shared):
-    p = decode_simple_ping((shared / "data/sonar/one_ping_8bit.raw").read_bytes())
+def test_real_ping_round_trips_through_encoder(data_dir):
+    p = decode_simple_ping((data_dir / "sonar/one_ping_8bit.raw").read_bytes())
     wire = encode_simple_ping(p)
     assert len(wire) == 182016
     q = decode_simple_ping(wire)
@@ -134,8 +134,8 @@ def test_simple_fire_53_and_89_bytes_round_trip():
         decode_simple_fire(w[:10] + struct.pack("<I", 36) + w[14:])
 
 
-def test_false_sync_claiming_megabytes_does_not_hold_back_a_ping(shared):
-    one = (shared / "data/sonar/one_ping_8bit.raw").read_bytes()
+def test_false_sync_claiming_megabytes_does_not_hold_back_a_ping(data_dir):
+    one = (data_dir / "sonar/one_ping_8bit.raw").read_bytes()
     fake = struct.pack("<HHHHHIH", 0x4F53, 0, 0, 0x23, 1, 10_000_000, 0)
     s = OculusStream()
     out = s.feed(fake + one)

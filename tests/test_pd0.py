@@ -1,4 +1,4 @@
-"""PD0 decoder, stream and encoder against the real recordings in shared/data/dvl/."""
+"""PD0 decoder, stream and encoder against the real recordings in tests/data/dvl/."""
 from __future__ import annotations
 
 import math
@@ -61,12 +61,12 @@ _SLOTS = {
     ("NE051400.PD0", "NE051400.yml", 193),
     ("ND072022.PD0", "ND072022_recov.yml", 1),
 ])
-def test_every_ensemble_matches_ooi_decoded_values(shared, name, yml, n_expected):
-    data = (shared / "data/dvl" / name).read_bytes()
+def test_every_ensemble_matches_ooi_decoded_values(data_dir, name, yml, n_expected):
+    data = (data_dir / "dvl" / name).read_bytes()
     stream = Pd0Stream()
     decoded = stream.feed(data)
     assert (stream.errors, stream.skipped_bytes) == (0, 0)
-    expected = ooi_ensembles(shared / "data/dvl" / yml)
+    expected = ooi_ensembles(data_dir / "dvl" / yml)
     assert len(decoded) == len(expected) == n_expected
     n_checked = 0
     for ens, exp in zip(decoded, expected):
@@ -83,8 +83,8 @@ def test_every_ensemble_matches_ooi_decoded_values(shared, name, yml, n_expected
     assert n_checked == n_expected
 
 
-def test_worked_example_first_ensemble_of_adcp_auv_51(shared):
-    data = (shared / "data/dvl/adcp_auv_51.pd0").read_bytes()
+def test_worked_example_first_ensemble_of_adcp_auv_51(data_dir):
+    data = (data_dir / "dvl/adcp_auv_51.pd0").read_bytes()
     ens = decode_pd0(data)
     assert ens.n_bytes == 432 and ens.checksum == 0x94A8
     assert ens.data_types == (0x0000, 0x0080, 0x0100, 0x0200, 0x0300, 0x0400, 0x0600, 0x2000)
@@ -114,8 +114,8 @@ def test_worked_example_first_ensemble_of_adcp_auv_51(shared):
     assert s.altitude == pytest.approx(np.mean([14.23, 14.26, 13.69, 14.81]))
 
 
-def test_mounting_rotation_45deg_turns_forward_into_both_axes(shared):
-    ens = decode_pd0((shared / "data/dvl/adcp_auv_51.pd0").read_bytes())
+def test_mounting_rotation_45deg_turns_forward_into_both_axes(data_dir):
+    ens = decode_pd0((data_dir / "dvl/adcp_auv_51.pd0").read_bytes())
     s0 = to_dvl_sample(ens, 0.0)
     s45 = to_dvl_sample(ens, 0.0, mounting_deg=45.0)
     c = math.cos(math.radians(45))
@@ -124,8 +124,8 @@ def test_mounting_rotation_45deg_turns_forward_into_both_axes(shared):
     assert s45.w == pytest.approx(s0.w)
 
 
-def test_ne051400_ensemble_32_earth_frame_values(shared):
-    ens = iter_pd0((shared / "data/dvl/NE051400.PD0").read_bytes())
+def test_ne051400_ensemble_32_earth_frame_values(data_dir):
+    ens = iter_pd0((data_dir / "dvl/NE051400.PD0").read_bytes())
     e = next(x for x in ens if x.variable.ensemble_number == 32)
     assert e.fixed.ex == 0x1F and e.fixed.coord_frame == "earth" and e.fixed.length == 58
     assert e.bottom.range_cm == (6879, 7125, 6561, 7626)
@@ -141,23 +141,23 @@ def test_ne051400_ensemble_32_earth_frame_values(shared):
     assert n_valid == 163  # data/README.md: 163 of 193 with valid bottom track
 
 
-def test_lost_bottom_gives_invalid_sample_with_nan(shared):
-    ens = decode_pd0((shared / "data/dvl/ND072022.PD0").read_bytes())
+def test_lost_bottom_gives_invalid_sample_with_nan(data_dir):
+    ens = decode_pd0((data_dir / "dvl/ND072022.PD0").read_bytes())
     assert ens.bottom.velocity_mm_s == (BAD_VELOCITY,) * 4 and ens.bottom.range_cm == (0, 0, 0, 0)
     assert np.all(np.isnan(ens.bottom.velocity)) and np.all(np.isnan(ens.bottom.range_m))
     s = to_dvl_sample(ens, 1.0)
     assert not s.valid and math.isnan(s.u) and math.isnan(s.altitude)
 
 
-def test_nd161646_status_data_type_decodes(shared):
-    ens = iter_pd0((shared / "data/dvl/ND161646.PD0").read_bytes())
+def test_nd161646_status_data_type_decodes(data_dir):
+    ens = iter_pd0((data_dir / "dvl/ND161646.PD0").read_bytes())
     assert len(ens) == 38
     assert all(0x0500 in e.data_types and e.status.shape == (40, 4) for e in ens)
     assert not any(to_dvl_sample(e, 0.0).valid for e in ens)
 
 
-def test_vmdas02_os_beam_coordinates_all_690_decode(shared):
-    data = (shared / "data/dvl/vmdas02_os.ENR").read_bytes()
+def test_vmdas02_os_beam_coordinates_all_690_decode(data_dir):
+    data = (data_dir / "dvl/vmdas02_os.ENR").read_bytes()
     s = Pd0Stream()
     ens = s.feed(data)
     assert len(ens) == 690 and s.errors == 0 and s.skipped_bytes == 0
@@ -172,8 +172,8 @@ def test_vmdas02_os_beam_coordinates_all_690_decode(shared):
     assert d.valid and d.w == pytest.approx((-49 + 52 + 37 - 31) / 1000 / (4 * math.cos(math.radians(30))))
 
 
-def test_stream_one_byte_at_a_time_gives_the_same_51_ensembles(shared):
-    data = (shared / "data/dvl/adcp_auv_51.pd0").read_bytes()
+def test_stream_one_byte_at_a_time_gives_the_same_51_ensembles(data_dir):
+    data = (data_dir / "dvl/adcp_auv_51.pd0").read_bytes()
     s = Pd0Stream()
     out = []
     for i in range(len(data)):
@@ -182,8 +182,8 @@ def test_stream_one_byte_at_a_time_gives_the_same_51_ensembles(shared):
     assert len(out) == 51 and s.errors == 0 and s.skipped_bytes == 0
 
 
-def test_stream_resyncs_over_garbage_and_counts_bad_checksums(shared):
-    data = (shared / "data/dvl/adcp_auv_51.pd0").read_bytes()
+def test_stream_resyncs_over_garbage_and_counts_bad_checksums(data_dir):
+    data = (data_dir / "dvl/adcp_auv_51.pd0").read_bytes()
     ens = iter_pd0(data)
     n0, n1 = ens[0].n_bytes, ens[1].n_bytes
     first, second, rest = data[:n0], data[n0:n0 + n1], data[n0 + n1:]
@@ -199,15 +199,15 @@ def test_stream_resyncs_over_garbage_and_counts_bad_checksums(shared):
     assert s.skipped_bytes >= len(garbage) + 2 + len(corrupt) - 1
 
 
-def test_decode_rejects_bad_checksum_naming_offset_and_values(shared):
-    data = bytearray((shared / "data/dvl/adcp_auv_51.pd0").read_bytes()[:432])
+def test_decode_rejects_bad_checksum_naming_offset_and_values(data_dir):
+    data = bytearray((data_dir / "dvl/adcp_auv_51.pd0").read_bytes()[:432])
     data[50] ^= 0x01
     with pytest.raises(DecodeError, match=r"checksum at offset 430: expected 0x[0-9A-F]{4} .* got 0x94A8"):
         decode_pd0(data)
 
 
-def test_decode_rejects_truncated_and_bad_sync(shared):
-    data = (shared / "data/dvl/adcp_auv_51.pd0").read_bytes()[:432]
+def test_decode_rejects_truncated_and_bad_sync(data_dir):
+    data = (data_dir / "dvl/adcp_auv_51.pd0").read_bytes()[:432]
     with pytest.raises(DecodeError, match="truncated: header says 432 bytes, have 200"):
         decode_pd0(data[:200])
     with pytest.raises(DecodeError, match="expected 7F 7F, got 7F 00"):
@@ -221,9 +221,9 @@ def test_offset_past_end_is_rejected():
         decode_pd0(body)
 
 
-def test_encoder_round_trips_real_ensembles(shared):
+def test_encoder_round_trips_real_ensembles(data_dir):
     for name in ("adcp_auv_51.pd0", "NE051400.PD0", "vmdas02_os.ENR"):
-        src = iter_pd0((shared / "data/dvl" / name).read_bytes()[:60000])
+        src = iter_pd0((data_dir / "dvl" / name).read_bytes()[:60000])
         for e in src[:20]:
             back = decode_pd0(encode_pd0(e))
             assert back.bottom.range_cm == e.bottom.range_cm
@@ -257,8 +257,8 @@ def test_build_ensemble_round_trips_body_velocity_and_high_range_bytes():
     assert lost.bottom.velocity_mm_s == (BAD_VELOCITY,) * 4 and not to_dvl_sample(lost, 0.0).valid
 
 
-def test_false_sync_with_plausible_length_does_not_hold_back_real_ensembles(shared):
-    data = (shared / "data/dvl/adcp_auv_51.pd0").read_bytes()
+def test_false_sync_with_plausible_length_does_not_hold_back_real_ensembles(data_dir):
+    data = (data_dir / "dvl/adcp_auv_51.pd0").read_bytes()
     n = 432
     # garbage shaped like a PD0 header claiming 60000 bytes, then two real ensembles
     fake = struct.pack("<2BHBB2H", 0x7F, 0x7F, 60000, 0, 2, 10, 500)
@@ -271,8 +271,8 @@ def test_false_sync_with_plausible_length_does_not_hold_back_real_ensembles(shar
     assert s.errors == 1 and "false sync" in s.last_error and s.skipped_bytes == len(fake)
 
 
-def test_three_beam_solution_is_valid_with_altitude_from_three_ranges(shared):
-    ens = iter_pd0((shared / "data/dvl/NE051400.PD0").read_bytes())
+def test_three_beam_solution_is_valid_with_altitude_from_three_ranges(data_dir):
+    ens = iter_pd0((data_dir / "dvl/NE051400.PD0").read_bytes())
     e = next(x for x in ens if x.variable.ensemble_number == 31)
     assert e.bottom.range_cm == (7088, 7135, 6403, 0) and e.bottom.velocity_mm_s[3] == BAD_VELOCITY
     s = to_dvl_sample(e, 0.0)

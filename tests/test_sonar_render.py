@@ -303,9 +303,9 @@ def test_fresh_speckle_mode_has_the_same_statistics_as_the_pool():
     assert stats[0][2] == pytest.approx(stats[1][2], abs=0.004)
 
 
-def _real_oculus_ping(shared) -> tuple[np.ndarray, float]:
+def _real_oculus_ping(data_dir) -> tuple[np.ndarray, float]:
     """Decode the real Oculus SimplePingResult (PROTOCOLS.md §4.2) for the look comparison."""
-    b = (shared / "data" / "sonar" / "one_ping_8bit.raw").read_bytes()
+    b = (data_dir / "sonar" / "one_ping_8bit.raw").read_bytes()
     assert struct.unpack_from("<H", b, 0)[0] == 0x4F53 and struct.unpack_from("<H", b, 6)[0] == 0x23
     res = struct.unpack_from("<d", b, 98)[0]
     n_r, n_b, off, size = struct.unpack_from("<HHII", b, 106)
@@ -321,8 +321,8 @@ def _texture(a: np.ndarray) -> tuple[float, float, float, float]:
     return a.mean(), a.std() / a.mean(), beam1, rng1
 
 
-def test_background_texture_resembles_the_real_oculus_ping(shared):
-    real, res = _real_oculus_ping(shared)
+def test_background_texture_resembles_the_real_oculus_ping(data_dir):
+    real, res = _real_oculus_ping(data_dir)
     rm, rcv, rb1, rr1 = _texture(real[int(1.5 / res): int(1.95 / res), 60:196])   # far field
     cfg = quiet(range_start=0.0, range_max=2.0, bin_m=res)
     f = SonarRenderer(cfg, np.random.default_rng(17)).render(0.0, pose(), World(walls=(Wall((30.0, 0.0), 0.0),)))
