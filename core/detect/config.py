@@ -1,0 +1,164 @@
+"""Wall-detector parameters (:class:`DetectorConfig`) and their validation."""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields, replace as _dc_replace
+from typing import Any
+
+FITS = ("ransac", "lsq", "hough")
+SMOOTH_MODES = ("2d", "range")
+
+
+def _number(name: str, value: Any) -> float:
+    """Coerce a config value to float or raise ValueError naming the field."""
+    if isinstance(value, bool):
+        raise ValueError(f"{name}: {value!r} is not a number")
+    if isinstance(value, str):
+        try:
+            value = float(value)
+        except ValueError:
+            raise ValueError(f"{name}: {value!r} is not a number") from None
+    try:
+        out = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name}: {value!r} is not a number") from None
+    if math.isnan(out):
+        raise ValueError(f"{name}: NaN is not allowed")
+    return out
+
+
+def _integer(name: str, value: Any) -> int:
+    out = _number(name, value)
+    if not math.isfinite(out) or out != int(out):
+        raise ValueError(f"{name}: {value!r} is not an integer")
+    return int(out)
+
+
+def _in_range(name: str, v: float, lo: float, hi: float, *, lo_open: bool = False,
+              unit: str = "") -> None:
+    ok = (v > lo if lo_open else v >= lo) and v <= hi
+    if not ok:
+        lb = "(" if lo_open else "["
+        raise ValueError(f"{name}: {v:g} is out of range, allowed {lb}{lo:g}, {hi:g}]{unit}")
+
+
+@dataclass(frozen=True, slots=True)
+class DetectorConfig:
+    """Wall-detector parameters (validated; bad values raise ValueError naming the field).
+
+    Attributes
+    ----------
+    smooth_px : int, default 7
+        Gaussian smoothing kernel, pixels: 0 = none, else odd in [3, 31] (paper: 7x7).
+    smooth_mode : {"2d", "range"}, default "2d"
+        "2d": ``smooth_px`` x ``smooth_px`` (range x beams) as in the paper; "range": along
+        range only (``smooth_px`` x 1), about half the cost.
+    threshold : float, default 115
+        Intensity a smoothed bin must exceed to count as a return, [0, 255].
+    min_range_m : float, default 0.6
+        Returns nearer than this (bin centre) are dropped (vehicle body, ring-down), [0, 100] m.
+    max_range_m : float or None, default None
+        Returns beyond this are dropped; None keeps the whole frame. (min_range_m, 1000] m.
+    beam_limit_deg : float or None, default None
+        Use only beams with ``|bearing| <= beam_limit_deg``; None = all. (0, 90] deg.
+    ransac_tol_m : float, default 0.05
+        RANSAC inlier tolerance on the perpendicular distance, (0, 5] m. Also the tolerance
+        for the inlier count/ratio of the lsq and Hough fits.
+    ransac_iters : int, default 200
+        RANSAC hypotheses (point pairs), [1, 10000].
+    min_inliers : int, default 20
+        A fix needs at least this many inliers (and points), [2, 100000].
+    min_inlier_ratio : float, default 0.3
+        A fix needs inliers / points at least this, [0, 1].
+    fit : {"ransac", "lsq", "hough"}, default "ransac"
+        Which fit gives the fix's x, psi (the other two go to ``WallFix.alternatives``).
+    max_jump_x_m : float, default 0.5
+        Reject a fix whose distance differs from the prediction by more, (0, inf] m.
+    max_jump_psi_deg : float, default 15
+        Reject a fix whose angle differs from the prediction by more, (0, 180] deg.
+    reacquire_frames : int, default 3
+        After this many jump rejections in a row that agree with each other (within the jump
+        limits; frames rejected for other reasons in between do not break the count), the
+        next agreeing fix is accepted: the prediction, not the sonar, is then wrong.
+        0 = never, [0, 1000].
+    seed : int, default 0
+        Seed of the RANSAC sampler, [0, 2**63 - 1].
+    """
+
+    smooth_px: int = 7
+    smooth_mode: str = "2d"
+    threshold: float = 115.0
+    min_range_m: float = 0.6
+    max_range_m: float | None = None
+    beam_limit_deg: float | None = None
+    ransac_tol_m: float = 0.05
+    ransac_iters: int = 200
+    min_inliers: int = 20
+    min_inlier_ratio: float = 0.3
+    fit: str = "ransac"
+    max_jump_x_m: float = 0.5
+    max_jump_psi_deg: float = 15.0
+    reacquire_frames: int = 3
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        set_ = object.__setattr__
+        k = _integer("smooth_px", self.smooth_px)
+        if k != 0 and (k < 3 or k > 31 or k % 2 == 0):
+            raise ValueError(f"smooth_px: {k} is not allowed, use 0 (none) or an odd size "
+                             "in [3, 31]")
+        set_(self, "smooth_px", k)
+        if self.smooth_mode not in SMOOTH_MODES:
+            raise ValueError(f"smooth_mode: {self.smooth_mode!r} is not one of {SMOOTH_MODES}")
+        v = _number("threshold", self.threshold)
+        _in_range("threshold", v, 0.0, 255.0)
+        set_(self, "threshold", v)
+        v = _number("min_range_m", self.min_range_m)
+        _in_range("min_range_m", v, 0.0, 100.0, unit=" m")
+        set_(self, "min_range_m", v)
+        if self.max_range_m is not None:
+            v = _number("max_range_m", self.max_range_m)
+            _in_range("max_range_m", v, self.min_range_m, 1000.0, lo_open=True, unit=" m")
+            set_(self, "max_range_m", v)
+        if self.beam_limit_deg is not None:
+            v = _number("beam_limit_deg", self.beam_limit_deg)
+            _in_range("beam_limit_deg", v, 0.0, 90.0, lo_open=True, unit=" deg")
+            set_(self, "beam_limit_deg", v)
+        v = _number("ransac_tol_m", self.ransac_tol_m)
+        _in_range("ransac_tol_m", v, 0.0, 5.0, lo_open=True, unit=" m")
+        set_(self, "ransac_tol_m", v)
+        n = _integer("ransac_iters", self.ransac_iters)
+        _in_range("ransac_iters", n, 1, 10000)
+        set_(self, "ransac_iters", n)
+        n = _integer("min_inliers", self.min_inliers)
+        _in_range("min_inliers", n, 2, 100000)
+        set_(self, "min_inliers", n)
+        v = _number("min_inlier_ratio", self.min_inlier_ratio)
+        _in_range("min_inlier_ratio", v, 0.0, 1.0)
+        set_(self, "min_inlier_ratio", v)
+        if self.fit not in FITS:
+            raise ValueError(f"fit: {self.fit!r} is not one of {FITS}")
+        v = _number("max_jump_x_m", self.max_jump_x_m)
+        _in_range("max_jump_x_m", v, 0.0, math.inf, lo_open=True, unit=" m")
+        set_(self, "max_jump_x_m", v)
+        v = _number("max_jump_psi_deg", self.max_jump_psi_deg)
+        _in_range("max_jump_psi_deg", v, 0.0, 180.0, lo_open=True, unit=" deg")
+        set_(self, "max_jump_psi_deg", v)
+        n = _integer("reacquire_frames", self.reacquire_frames)
+        _in_range("reacquire_frames", n, 0, 1000)
+        set_(self, "reacquire_frames", n)
+        n = _integer("seed", self.seed)
+        _in_range("seed", n, 0, 2**63 - 1)
+        set_(self, "seed", n)
+
+    def replace(self, **changes: Any) -> "DetectorConfig":
+        """A validated copy with ``changes`` applied; raises ValueError and changes nothing
+        on an unknown key or a bad value."""
+        known = {f.name for f in fields(self)}
+        unknown = sorted(set(changes) - known)
+        if unknown:
+            raise ValueError(f"unknown detector key(s) {unknown}; known: {sorted(known)}")
+        return _dc_replace(self, **changes)
+
+    def as_dict(self) -> dict[str, Any]:
+        return {f.name: getattr(self, f.name) for f in fields(self)}

@@ -1,0 +1,218 @@
+"""The wall detector's facade: :class:`WallDetector` turns a sonar frame into a
+:class:`WallFix` (search, fits, gates), and :class:`WallFix` is what it hands on.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from core.detect.config import FITS, DetectorConfig
+from core.detect.fits import _normal_to_pose, fit_hough, fit_lsq, fit_ransac
+from core.detect.gating import FixGate
+from core.detect.search import _warm_search, first_returns
+from core.messages import SonarFrame
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class WallFix:
+    """The wall pose measured in one sonar frame.
+
+    Attributes
+    ----------
+    t : float
+        Capture time of the frame, s.
+    x : float
+        Distance from the sonar to the wall along its normal, m (NaN if no fit).
+    psi : float
+        Wall-relative yaw, rad (0 facing the wall, clockwise positive; NaN if no fit).
+    inliers : int
+        Points within ``ransac_tol_m`` of the chosen line.
+    inlier_ratio : float
+        ``inliers / len(points)`` (0 if there are no points).
+    rms_m : float
+        RMS perpendicular distance of the inliers to the line, m.
+    points : ndarray, shape (N, 2), float32
+        First returns (X forward, Y starboard), m, one per beam that had one.
+    inlier_mask : ndarray, shape (N,), bool
+        Which points are inliers of the chosen line.
+    method : str
+        The fit that produced x, psi ("ransac", "lsq", "hough").
+    accepted : bool
+        True when the fix may drive the controller.
+    reason : str
+        "ok" when accepted, else why not (e.g. "too few points (12 < 20)", "jump 1.02 m > 0.50 m").
+    alternatives : dict[str, tuple[float, float]]
+        The other two fits' (x, psi), m and rad (NaN when that fit failed); empty when
+        the detector's ``compare_fits`` is False.
+    compute_ms : float
+        Wall-clock time spent in :meth:`WallDetector.detect`, ms.
+    """
+
+    t: float
+    x: float
+    psi: float
+    inliers: int
+    inlier_ratio: float
+    rms_m: float
+    points: np.ndarray
+    inlier_mask: np.ndarray
+    method: str
+    accepted: bool
+    reason: str
+    alternatives: dict[str, tuple[float, float]] = field(default_factory=dict)
+    compute_ms: float = 0.0
+
+    @property
+    def psi_deg(self) -> float:
+        return math.degrees(self.psi)
+
+
+# --------------------------------------------------------------------------------------------
+# stages
+# --------------------------------------------------------------------------------------------
+def _check_frame(frame: SonarFrame) -> None:
+    img = frame.image
+    if not isinstance(img, np.ndarray) or img.ndim != 2:
+        raise ValueError(f"frame.image: expected a 2-D (n_bins, n_beams) array, got "
+                         f"{getattr(img, 'shape', type(img))}")
+    if img.dtype != np.uint8:
+        raise ValueError(f"frame.image: expected dtype uint8, got {img.dtype}")
+    b = np.asarray(frame.bearings)
+    if b.ndim != 1 or b.shape[0] != img.shape[1]:
+        raise ValueError(f"frame.bearings: expected shape ({img.shape[1]},) to match "
+                         f"image {img.shape}, got {b.shape}")
+    if b.size and not (np.all(np.isfinite(b)) and np.all(np.diff(b) > 0.0)):
+        raise ValueError("frame.bearings: must be finite and increasing with the column (rad)")
+    if not (frame.bin_m > 0.0 and math.isfinite(frame.bin_m)):
+        raise ValueError(f"frame.bin_m: {frame.bin_m!r} must be a positive range step, m")
+    if not math.isfinite(frame.range_start) or frame.range_start < 0.0:
+        raise ValueError(f"frame.range_start: {frame.range_start!r} must be >= 0 m")
+
+
+class WallDetector:
+    """Turns sonar frames into wall fixes (paper II-B-1), with plausibility gates.
+
+    Parameters
+    ----------
+    config : DetectorConfig, optional
+    compare_fits : bool, default True
+        Also run the two fits that do not drive the fix (``config.fit`` decides which one
+        does), for ``WallFix.alternatives``: the console's overlay and the comparison. False:
+        only the driving fit runs and ``alternatives`` is empty; the fix, its inliers and its
+        gates are the same either way. Settable at any time (:attr:`compare_fits`), e.g.
+        only while a console shows the overlay.
+    """
+
+    def __init__(self, config: DetectorConfig | None = None, *,
+                 compare_fits: bool = True) -> None:
+        self.compare_fits = compare_fits
+        self._config = config if config is not None else DetectorConfig()
+        if not isinstance(self._config, DetectorConfig):
+            raise ValueError(f"config: expected a DetectorConfig, got {type(config).__name__}")
+        self._rng = np.random.default_rng(self._config.seed)
+        _warm_search(self._config)  # compiled (or loaded) now, not on the first frame
+        self._last: WallFix | None = None
+        self._gate = FixGate()
+
+    @property
+    def compare_fits(self) -> bool:
+        """Whether :meth:`detect` also runs the alternative fits (see the class docstring)."""
+        return self._compare_fits
+
+    @compare_fits.setter
+    def compare_fits(self, on: bool) -> None:
+        if not isinstance(on, (bool, np.bool_)):
+            raise ValueError(f"compare_fits: {on!r} is not a bool")
+        self._compare_fits = bool(on)
+
+    @property
+    def config(self) -> DetectorConfig:
+        return self._config
+
+    @property
+    def last_accepted(self) -> WallFix | None:
+        return self._last
+
+    def update(self, **changes: Any) -> DetectorConfig:
+        """Change parameters while running: validated and atomic (on error nothing changes).
+
+        Returns the new config.
+        """
+        new = self._config.replace(**changes)
+        if new.seed != self._config.seed:
+            self._rng = np.random.default_rng(new.seed)
+        self._config = new
+        return new
+
+    def reset(self) -> None:
+        """Forget the last accepted fix (the jump gate then accepts the next credible wall)."""
+        self._last = None
+        self._gate.reset()
+
+    def detect(self, frame: SonarFrame, predicted: tuple[float, float] | None = None
+               ) -> WallFix:
+        """Detect the wall in one frame.
+
+        Parameters
+        ----------
+        frame : SonarFrame
+            image (n_bins, n_beams) uint8; bearings (n_beams,) rad.
+        predicted : (x, psi) or None
+            Fused estimate at the frame's capture time, m and rad, for the jump gate; if
+            None the last accepted fix is used (no gate before the first one).
+
+        Returns
+        -------
+        WallFix
+            ``accepted`` False with the ``reason`` when there is no credible wall (too few
+            points or inliers, low inlier ratio, wall not in front) or the fix jumps
+            implausibly from the prediction.
+        """
+        t0 = time.perf_counter()
+        cfg = self._config
+        _check_frame(frame)
+        pts = first_returns(frame, cfg)
+        N = pts.shape[0]
+        p64 = pts.astype(np.float64)
+
+        method = cfg.fit
+        lines: dict[str, tuple[np.ndarray, float] | None] = {}
+        for m in (FITS if self._compare_fits else (method,)):
+            if N < 2:
+                lines[m] = None
+            elif m == "ransac":
+                rs = fit_ransac(p64, cfg.ransac_tol_m, cfg.ransac_iters, self._rng)
+                lines[m] = None if rs is None else (rs[0], rs[1])
+            else:
+                lines[m] = fit_lsq(p64) if m == "lsq" else fit_hough(p64)
+        poses = {m: (_normal_to_pose(*ln) if ln is not None else (math.nan, math.nan))
+                 for m, ln in lines.items()}
+        x, psi = poses[method]
+        line = lines[method]
+        if line is not None:
+            dist = np.abs(p64 @ line[0] - line[1])
+            mask = dist < cfg.ransac_tol_m
+            inl = int(mask.sum())
+            rms = float(np.sqrt(np.mean(dist[mask] ** 2))) if inl else math.nan
+        else:
+            mask = np.zeros(N, bool)
+            inl, rms = 0, math.nan
+        ratio = inl / N if N else 0.0
+        alternatives = {m: poses[m] for m in lines if m != method}
+
+        ref = predicted
+        if ref is None and self._last is not None:
+            ref = (self._last.x, self._last.psi)
+        reason = self._gate.judge(cfg, N, inl, ratio, x, psi, ref)
+        accepted = reason == "ok"
+        fix = WallFix(t=float(frame.t), x=x, psi=psi, inliers=inl, inlier_ratio=ratio,
+                      rms_m=rms, points=pts, inlier_mask=mask, method=method,
+                      accepted=accepted, reason=reason, alternatives=alternatives,
+                      compute_ms=(time.perf_counter() - t0) * 1e3)
+        if accepted:
+            self._last = fix
+        return fix

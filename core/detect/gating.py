@@ -1,0 +1,68 @@
+"""Plausibility gates of a wall fix: enough points and inliers, a wall in front, and no
+implausible jump from the prediction; every rejection comes with its reason.
+"""
+from __future__ import annotations
+
+import math
+
+from core.control import wrap
+from core.detect.config import DetectorConfig
+
+
+class FixGate:
+    """Judges one frame's fit; keeps the run of jump rejections that the re-acquisition
+    rule (:attr:`DetectorConfig.reacquire_frames`) counts."""
+
+    def __init__(self) -> None:
+        self._jumps: list[tuple[float, float]] = []
+
+    def reset(self) -> None:
+        """Forget the run of jump rejections."""
+        self._jumps = []
+
+    def judge(self, cfg: DetectorConfig, N: int, inl: int, ratio: float, x: float,
+              psi: float, ref: tuple[float, float] | None) -> str:
+        """"ok" when the fix may drive the controller, else why not.
+
+        Parameters
+        ----------
+        cfg : DetectorConfig
+        N : int  first-return points
+        inl : int  inliers of the driving line
+        ratio : float  ``inl / N``
+        x, psi : float  the driving fit's pose, m and rad (NaN if no fit)
+        ref : (x, psi) or None
+            What the fix is compared with for the jump gate, m and rad (the prediction or
+            the last accepted fix); None: no jump gate.
+        """
+        if N < cfg.min_inliers:
+            return f"too few points ({N} < {cfg.min_inliers})"
+        if not (math.isfinite(x) and math.isfinite(psi)):
+            return "no line fit"
+        if inl < cfg.min_inliers:
+            return f"too few inliers ({inl} < {cfg.min_inliers})"
+        if ratio < cfg.min_inlier_ratio:
+            return f"inlier ratio {ratio:.2f} < {cfg.min_inlier_ratio:.2f}"
+        if abs(psi) >= math.radians(85.0):
+            return f"wall not in front (psi {math.degrees(psi):.1f} deg)"
+        if ref is None or not (math.isfinite(ref[0]) and math.isfinite(ref[1])):
+            self._jumps = []
+            return "ok"
+        dx = abs(x - float(ref[0]))
+        dpsi = abs(wrap(psi - float(ref[1])))
+        lim_psi = math.radians(cfg.max_jump_psi_deg)
+        if dx <= cfg.max_jump_x_m and dpsi <= lim_psi:
+            self._jumps = []
+            return "ok"
+        # implausible jump: accept only if the last few rejected fixes agree with this one
+        if self._jumps:
+            px, ppsi = self._jumps[-1]
+            if abs(x - px) > cfg.max_jump_x_m or abs(wrap(psi - ppsi)) > lim_psi:
+                self._jumps = []
+        self._jumps.append((x, psi))
+        if cfg.reacquire_frames and len(self._jumps) > cfg.reacquire_frames:
+            self._jumps = []
+            return "ok"
+        if dx > cfg.max_jump_x_m:
+            return f"jump {dx:.2f} m > {cfg.max_jump_x_m:.2f} m"
+        return f"jump {math.degrees(dpsi):.1f} deg > {cfg.max_jump_psi_deg:.1f} deg"
