@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from core.detect import DetectorConfig, WallDetector, WallFix, first_returns, fit_ransac
+from core.detect.search import _first_crossings, _first_crossings_numpy, _kernels, _smooth_numpy
 from core.messages import SonarFrame
 from sim.sonar import SonarConfig, SonarRenderer
 from sim.world import Wall, World
@@ -313,6 +314,49 @@ def test_crossing_after_rows_skipped_by_the_bound_reads_the_bin_before_it():
     ref = _first_returns_smoothing_whole_frame(f, cfg)
     assert len(ref) == n_beams
     np.testing.assert_allclose(first_returns(f, cfg), ref, atol=1e-5)
+
+
+@pytest.mark.parametrize("changes", [{}, {"smooth_mode": "range"}, {"smooth_px": 0},
+                                     {"smooth_px": 11, "threshold": 100.5}])
+@pytest.mark.parametrize("x, psi_deg", [(2.5, 0.0), (6.0, -35.0), (4.0, 25.0)])
+def test_compiled_search_equals_its_numpy_reference_on_rendered_frames(x, psi_deg, changes):
+    f = render(x, psi_deg, seed=21)
+    cfg = DetectorConfig(**changes)
+    img = f.image[30:]                         # past the ring-down gate, as first_returns crops
+    for c0, c1 in ((0, f.n_beams), (40, 200)):
+        idx, i0, i1 = _first_crossings(img, cfg, c0, c1)
+        ridx, ri0, ri1 = _first_crossings_numpy(img, cfg, c0, c1)
+        assert (idx >= 0).sum() > 20
+        np.testing.assert_array_equal(idx, ridx)
+        np.testing.assert_allclose(i0, ri0, rtol=1e-6)
+        np.testing.assert_allclose(i1, ri1, rtol=1e-6)
+
+
+def test_compiled_search_equals_its_numpy_reference_on_ring_down_and_noise():
+    """Beams bright from the first row (counted only after they drop below the threshold),
+    beams that never cross, and a noisy field where rows are skipped by the bound."""
+    rng = np.random.default_rng(7)
+    img = rng.integers(0, 120, (800, 96)).astype(np.uint8)
+    img[:25, :48] = 230                        # ring-down on half the beams
+    img[400:420, ::3] = 240                    # a wall on every third beam
+    img[:, 90:] = 250                          # bright all along: no crossing
+    cfg = DetectorConfig()
+    idx, i0, i1 = _first_crossings(img, cfg)
+    ridx, ri0, ri1 = _first_crossings_numpy(img, cfg)
+    np.testing.assert_array_equal(idx, ridx)
+    assert np.all(idx[90:] == -1) and np.all(ri0[90:] == 0.0)
+    assert np.all(idx[:48] >= 25)              # the ring-down itself is never the return
+    np.testing.assert_allclose(i0, ri0, rtol=1e-6)
+    np.testing.assert_allclose(i1, ri1, rtol=1e-6)
+
+
+@pytest.mark.parametrize("changes", [{}, {"smooth_mode": "range"}, {"smooth_px": 11}])
+def test_numpy_reference_smoothing_is_cv2_separable_gaussian_with_replicated_border(changes):
+    img = render(3.0, 10.0, seed=5).image
+    kr, kb = _kernels(DetectorConfig(**changes))
+    want = cv2.sepFilter2D(img.astype(np.float32), cv2.CV_32F, kb, kr,
+                           borderType=cv2.BORDER_REPLICATE)
+    np.testing.assert_allclose(_smooth_numpy(img, kr, kb), want, rtol=1e-5, atol=1e-4)
 
 
 def test_ransac_finds_line_among_half_outliers_and_refits_by_tls():
