@@ -444,8 +444,8 @@ def test_compiled_geometry_matches_the_numpy_reference(case):
         cfg = quiet(range_start=0.0, range_max=25.0, bin_m=1.0 / 120.0)
         world, eta = World(walls=(Wall((6.0, 1.0), 20.0),), floor_depth=4.0), pose(z=0.5, psi_deg=12.0)
     r = SonarRenderer(cfg, np.random.default_rng(0))
-    from sim.sonar import sonar_rotation
-    R = sonar_rotation(*eta[3:])
+    from core.fossen import J1
+    R = J1(*eta[3:])
     d, dd = R @ r._dirs, R @ r._ddirs
     ref = r._hits_numpy(eta[:3], d, dd, world)
     got = r._hits(eta[:3], d, dd, world)

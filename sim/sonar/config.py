@@ -1,0 +1,240 @@
+"""Imaging-sonar parameters: :class:`SonarConfig` (Gemini 720i defaults, VEHICLE.md §6) and
+the vehicle's own fixed returns (:class:`BodyReturn`)."""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+from typing import Any
+
+import numpy as np
+
+
+@dataclass(frozen=True, slots=True)
+class BodyReturn:
+    """A fixed bright patch in the image where the vehicle's own structure is in view.
+
+    Attributes
+    ----------
+    range_m : float
+        Range of the structure from the sonar head, m.
+    bearing_min_deg, bearing_max_deg : float
+        Bearing span it covers, degrees (positive to starboard).
+    level : float
+        Mean intensity relative to a square-on wall (1.0).
+    thickness_m : float
+        Radial extent, m.
+    """
+
+    range_m: float
+    bearing_min_deg: float
+    bearing_max_deg: float
+    level: float = 1.5
+    thickness_m: float = 0.03
+
+
+def _default_body_returns() -> tuple[BodyReturn, ...]:
+    # Thruster guards / frame tubes at the edges of the fan, just beyond the ring-down
+    # (an assumption for a Nessie-like frame: the paper only says short ranges are body).
+    return (BodyReturn(0.45, -60.0, -47.0), BodyReturn(0.45, 47.0, 60.0))
+
+
+@dataclass(frozen=True, slots=True)
+class SonarConfig:
+    """Imaging sonar parameters. Defaults: Gemini 720i as used in the paper (VEHICLE.md §6).
+
+    Attributes
+    ----------
+    n_beams : int
+        Number of beams (256).
+    fov_deg : float
+        Horizontal field of view, degrees (120); beams equally spaced, first and last beam
+        at -fov/2 and +fov/2.
+    vertical_aperture_deg : float
+        Vertical beam width between the -3 dB points, degrees (20; uncertain for this head).
+    n_elevation_rays : int
+        Rays per beam across the vertical aperture (16).
+    tilt_deg : float
+        Mounting tilt of the head, degrees, positive pitched *down* towards the floor (0).
+    range_start : float
+        Near edge of bin 0, m (0.3).
+    range_max : float
+        Far range, m (8.0; Gemini 720i up to 120 m). The last bin may end up to one bin past it.
+    bin_m : float
+        Range bin size, m (0.0154: 500 bins over 0.3-8 m; the Gemini's raw 120 bins/m is
+        ``1/120``).
+    rate_hz : float
+        Ping rate, Hz (2, as in the paper; at most 30).
+    latency_s : float
+        Delay from capture to delivery, s (0.2).
+    cos_exponent : float
+        n in the cos^n(incidence) backscatter law (1: Stonefish; 2: Lambert / DAVE).
+    reference_range : float
+        Range at which a square-on wall of reflectivity 1 peaks at intensity 1, m (2.5).
+    floor_reflectivity, surface_reflectivity : float
+        Backscatter strength of the floor and of the free surface seen from below (1.0, 0.5).
+        At 20 deg grazing a floor of 1.0 is about 20 dB below a square-on wall per bin
+        (its echo spreads over many bins), as the ensonified areas say.
+    speckle_looks : int
+        1: Exp(1) speckle; L > 1: Gamma(L, 1/L); 0: no speckle (the mean image).
+    speckle_pool : bool
+        True: bins that hold a ray hit get fresh speckle every frame (up to ``2 n_rays``
+        values) and all other bins take theirs from a pre-drawn pool at a random offset
+        (fast); False: fresh speckle for every pixel (about 3x slower, for statistics).
+    background_level : float
+        Mean receiver-noise intensity (0.001, -30 dB re a square-on wall: with the default
+        window about 45/255, like the far field of the real Oculus ping). Must be > 0.
+    ringdown_level : float
+        Transducer ring-down intensity at ``range_start`` (0.05: 17 dB over the background,
+        into it after 0.45 m; the prototype's 0.6 over 0.04).
+    ringdown_length : float
+        Ring-down length, m (0.35): exp(-3 (r - range_start) / ringdown_length).
+    body_returns : tuple of BodyReturn
+        Fixed bright bins of the vehicle's own structure.
+    fish_probability : float
+        Probability per frame and clutter slot that a fish is in view (0.05).
+    max_fish : int
+        Clutter slots per frame (3).
+    fish_level : float
+        Mean peak intensity of a fish (0.3, about -5 dB re a wall).
+    sidelobe_level : float
+        Azimuth sidelobe leakage (0: off): every beam of a range bin receives this fraction
+        of the summed echo of all beams in that bin, so bright walls draw faint arcs across
+        the fan ("azimuth streaks"). 3e-4 (-35 dB) gives visible arcs at a square-on wall.
+    beam_overlap : bool
+        Share speckle between adjacent beams with a [1, 2, 1] / 4 kernel (True).
+    blur : bool
+        Apply a 5x5 Gaussian blur to the intensity before quantisation (False).
+    db_min, db_max : float
+        Intensity in dB mapped to 8-bit levels 0 and 255 (-38, 4): a square-on wall reads
+        about 215 and its speckle peaks saturate, a floor at 20 deg grazing about 100,
+        as in real tank images.
+    """
+
+    n_beams: int = 256
+    fov_deg: float = 120.0
+    vertical_aperture_deg: float = 20.0
+    n_elevation_rays: int = 16
+    tilt_deg: float = 0.0
+    range_start: float = 0.3
+    range_max: float = 8.0
+    bin_m: float = 0.0154
+    rate_hz: float = 2.0
+    latency_s: float = 0.2
+    cos_exponent: float = 1.0
+    reference_range: float = 2.5
+    floor_reflectivity: float = 1.0
+    surface_reflectivity: float = 0.5
+    speckle_looks: int = 1
+    speckle_pool: bool = True
+    background_level: float = 0.001
+    ringdown_level: float = 0.05
+    ringdown_length: float = 0.35
+    body_returns: tuple[BodyReturn, ...] = _default_body_returns()
+    fish_probability: float = 0.05
+    max_fish: int = 3
+    fish_level: float = 0.3
+    sidelobe_level: float = 0.0
+    beam_overlap: bool = True
+    blur: bool = False
+    db_min: float = -38.0
+    db_max: float = 4.0
+
+    def __post_init__(self) -> None:
+        def bad(name: str, why: str) -> ValueError:
+            return ValueError(f"SonarConfig.{name}: {getattr(self, name)!r} {why}")
+
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if f.name == "body_returns":
+                continue
+            if isinstance(v, bool):
+                if f.type not in ("bool", bool):
+                    raise bad(f.name, "must be a number, not a bool")
+                continue
+            if f.type in ("bool", bool):
+                raise bad(f.name, "must be true or false")
+            if not isinstance(v, (int, float, np.integer, np.floating)) or not math.isfinite(v):
+                raise bad(f.name, "is not a finite number")
+            if f.type in ("int", int):
+                if int(v) != v:
+                    raise bad(f.name, "must be an integer")
+                object.__setattr__(self, f.name, int(v))
+        if self.n_beams < 2 or self.n_beams > 4096:
+            raise bad("n_beams", "must be in 2..4096")
+        if not 0.0 < self.fov_deg < 180.0:
+            raise bad("fov_deg", "must be in (0, 180) degrees")
+        if not 0.0 < self.vertical_aperture_deg < 90.0:
+            raise bad("vertical_aperture_deg", "must be in (0, 90) degrees")
+        if not 1 <= self.n_elevation_rays <= 256:
+            raise bad("n_elevation_rays", "must be in 1..256")
+        if not -90.0 < self.tilt_deg < 90.0:
+            raise bad("tilt_deg", "must be in (-90, 90) degrees")
+        if self.range_start < 0.0:
+            raise bad("range_start", "must be >= 0 m")
+        if self.range_max <= self.range_start:
+            raise bad("range_max", f"must exceed range_start ({self.range_start} m)")
+        if self.range_max > 120.0:
+            raise bad("range_max", "must be <= 120 m (Gemini 720i maximum)")
+        if self.bin_m <= 0.0:
+            raise bad("bin_m", "must be > 0 m")
+        n = self.n_bins
+        if n > 16384:
+            raise bad("bin_m", f"gives {n} bins over {self.range_start}-{self.range_max} m (max 16384)")
+        if not 0.0 < self.rate_hz <= 30.0:
+            raise bad("rate_hz", "must be in (0, 30] Hz")
+        if self.latency_s < 0.0:
+            raise bad("latency_s", "must be >= 0 s")
+        if self.cos_exponent < 0.0:
+            raise bad("cos_exponent", "must be >= 0")
+        if self.reference_range <= 0.0:
+            raise bad("reference_range", "must be > 0 m")
+        for name in ("floor_reflectivity", "surface_reflectivity", "ringdown_level", "fish_level",
+                     "sidelobe_level"):
+            if getattr(self, name) < 0.0:
+                raise bad(name, "must be >= 0")
+        if not 0 <= self.speckle_looks <= 64:
+            raise bad("speckle_looks", "must be in 0..64 (0 = no speckle)")
+        if self.background_level <= 0.0:
+            raise bad("background_level", "must be > 0 (a receiver always has noise)")
+        if self.ringdown_length <= 0.0:
+            raise bad("ringdown_length", "must be > 0 m")
+        if not 0.0 <= self.fish_probability <= 1.0:
+            raise bad("fish_probability", "must be in [0, 1]")
+        if not 0 <= self.max_fish <= 64:
+            raise bad("max_fish", "must be in 0..64")
+        if self.db_max <= self.db_min:
+            raise bad("db_max", f"must exceed db_min ({self.db_min} dB)")
+        if not isinstance(self.body_returns, tuple) or not all(
+                isinstance(b, BodyReturn) for b in self.body_returns):
+            raise bad("body_returns", "must be a tuple of BodyReturn")
+        for i, b in enumerate(self.body_returns):
+            vals = (b.range_m, b.bearing_min_deg, b.bearing_max_deg, b.level, b.thickness_m)
+            if not all(isinstance(x, (int, float)) and math.isfinite(x) for x in vals):
+                raise bad("body_returns", f"entry {i} has a non-finite value")
+            if b.range_m <= 0 or b.thickness_m <= 0 or b.level < 0 or b.bearing_max_deg < b.bearing_min_deg:
+                raise bad("body_returns", f"entry {i} needs range_m > 0, thickness_m > 0, "
+                                          "level >= 0, bearing_min_deg <= bearing_max_deg")
+
+    @property
+    def n_bins(self) -> int:
+        """Number of range bins: enough to reach ``range_max``."""
+        return max(1, math.ceil((self.range_max - self.range_start) / self.bin_m - 1e-9))
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> "SonarConfig":
+        """Build from a plain mapping (scenario TOML table); unknown keys are an error.
+
+        ``body_returns`` may be a list of mappings with the :class:`BodyReturn` fields.
+        """
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(d) - known)
+        if unknown:
+            raise ValueError(f"SonarConfig: unknown key(s) {', '.join(unknown)}")
+        kw = dict(d)
+        if "body_returns" in kw:
+            try:
+                kw["body_returns"] = tuple(b if isinstance(b, BodyReturn) else BodyReturn(**b)
+                                           for b in kw["body_returns"])
+            except TypeError as e:
+                raise ValueError(f"SonarConfig.body_returns: {e}") from None
+        return cls(**kw)
