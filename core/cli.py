@@ -11,7 +11,7 @@ import sys
 SUBCOMMANDS = {
     "console": ("console.app", "main", "start the operator console (default: on the built-in simulator)"),
     "run": ("core.runner", "main", "run a scenario headless in lockstep simulation and report metrics"),
-    "sweep": ("core.sweep", "main", "robustness sweep of the true vehicle (VEHICLE.md 2.2) against the paper's bounds"),
+    "sweep": ("core.sweep", "main", "robustness sweep of the true vehicle (docs/VEHICLE.md §2.2) against the paper's bounds"),
     "core": ("core.server", "main", "run a core with no console, listening for consoles"),
     "vehicle": ("sim.virtual", "main", "run a virtual vehicle that speaks the real device protocols"),
     "decode": ("core.protocols.decode", "main", "decode a device recording to JSON lines"),

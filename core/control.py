@@ -245,7 +245,7 @@ NOMINAL_KEYS = ("rho", "g", "m", "Ix", "Iy", "Iz", "r_bg", "r_bb", "buoy_excess_
                 "Xud", "Yvd", "Zwd", "Kpd", "Mqd", "Nrd", "Xu", "Yv", "Zw", "Kp", "Mq", "Nr",
                 "Xuu", "Yvv", "Zww", "Kpp", "Mqq", "Nrr", "tau_max")
 
-#: the reference vehicle figures (shared/specs/VEHICLE.md §2), used when nothing else is given.
+#: the reference vehicle figures (docs/VEHICLE.md §2), used when nothing else is given.
 #: Kept here, not imported from sim/, because the core never depends on the simulator: this is
 #: "the model the controller believes", identified offline.
 REFERENCE_NOMINAL: dict[str, Any] = {
@@ -266,13 +266,13 @@ _PERTURBED = ("m", "Ix", "Iy", "Iz", "Xud", "Yvd", "Zwd", "Kpd", "Mqd", "Nrd", "
 class NominalModel:
     """The controller's rough vehicle model (M, C, D, G bars of eq. 8), at CO.
 
-    Built from a parameter dict with the keys of ``shared/reference/pvs_nessie_openloop_40s.json``
-    (VEHICLE.md §2) independently of the simulator's true vehicle.
+    Built from a parameter dict with the keys of ``tests/data/reference/pvs_nessie_openloop_40s.json``
+    (docs/VEHICLE.md §2) independently of the simulator's true vehicle.
 
     Attributes
     ----------
     M : ndarray, shape (6, 6)
-        Rigid-body plus added inertia at CO (VEHICLE.md §3), kg, kg m, kg m^2.
+        Rigid-body plus added inertia at CO (docs/VEHICLE.md §3), kg, kg m, kg m^2.
     Dl, Dq : ndarray, shape (6,)
         Linear (N s/m, N m s/rad) and quadratic (N s^2/m^2, N m s^2/rad^2) damping magnitudes.
     W, B : float

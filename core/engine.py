@@ -75,7 +75,7 @@ class EngineConfig:
     setpoint, gains, detector : initial values (also the ``revert`` target until
         ``save_defaults``).
     model : NominalModel or None
-        The controller's nominal model; None = the reference figures (VEHICLE.md §2).
+        The controller's nominal model; None = the reference figures (docs/VEHICLE.md §2).
     lever_arm : (3,) sonar position from CO, m.
     """
 

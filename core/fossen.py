@@ -44,7 +44,7 @@ def J2(phi: float, theta: float) -> np.ndarray:
 
 
 def rigid_body_mass(m: float, Ix: float, Iy: float, Iz: float, r_g: np.ndarray) -> np.ndarray:
-    """M_RB = H(r_g)^T diag(m, m, m, Ix, Iy, Iz) H(r_g) at CO (VEHICLE.md §3), shape (6, 6).
+    """M_RB = H(r_g)^T diag(m, m, m, Ix, Iy, Iz) H(r_g) at CO (docs/VEHICLE.md §3), shape (6, 6).
 
     Equivalently [[m I3, -m S(r_g)], [m S(r_g), I_g - m S(r_g)^2]], inertia I_g about the CG.
 

@@ -87,7 +87,7 @@ class DepthConfig:
         _positive("stale_s", self.stale_s)
 
 
-#: Oculus SimpleFire pingRate codes by rate in Hz (PROTOCOLS.md §4.2).
+#: Oculus SimpleFire pingRate codes by rate in Hz (docs/PROTOCOLS.md §4.2).
 OCULUS_PING_RATE = {10.0: 0, 15.0: 1, 40.0: 2, 5.0: 3, 2.0: 4}
 
 

@@ -1,4 +1,4 @@
-"""``sonarservo sweep``: robustness of the closed loop to the true vehicle (VEHICLE.md §2.2).
+"""``sonarservo sweep``: robustness of the closed loop to the true vehicle (docs/VEHICLE.md §2.2).
 
     sonarservo sweep SCENARIO [--single] [--lhs N] [--lhs-seed S] [--factors A,B,...]
                      [--seeds 1-3] [--duration S] [--bounds ex=0.05,epsi_deg=5,ez=0.03,eydot=0.005]
@@ -50,7 +50,7 @@ PROG = "sonarservo sweep"
 
 
 # --------------------------------------------------------------------------------------------
-# factors (VEHICLE.md §2.2)
+# factors (docs/VEHICLE.md §2.2)
 
 def _scaled(*keys: str) -> Callable[[Mapping[str, Any], float], dict]:
     """Overrides that multiply ``keys`` of the base parameters by the factor's value."""
@@ -167,7 +167,7 @@ _ADDED = ("Xud", "Yvd", "Zwd", "Kpd", "Mqd", "Nrd")
 _LINEAR = ("Xu", "Yv", "Zw", "Kp", "Mq", "Nr")
 _QUADRATIC = ("Xuu", "Yvv", "Zww", "Kpp", "Mqq", "Nrr")
 
-#: VEHICLE.md §2.2, in its order. Mass: sim.dynamics takes B = W + buoy_excess_N, so changing
+#: docs/VEHICLE.md §2.2, in its order. Mass: sim.dynamics takes B = W + buoy_excess_N, so changing
 #: m moves the buoyancy with the weight and B - W stays buoy_excess_N (the vehicle stays as
 #: neutral as the base set says; the buoyancy factor is the one that changes B - W).
 FACTORS: tuple[Factor, ...] = (
@@ -695,7 +695,7 @@ def _duration(s: str) -> float:
 def main(argv: list[str] | None = None) -> int:
     ap = _Parser(
         prog=PROG,
-        description="Robustness sweep of the TRUE vehicle (VEHICLE.md §2.2) over a scenario: the "
+        description="Robustness sweep of the TRUE vehicle (docs/VEHICLE.md §2.2) over a scenario: the "
                     "controller keeps its nominal model; each case changes the simulated vehicle "
                     "and is scored on the true state against the paper's bounds.")
     ap.add_argument("scenario", help="built-in name (paper-calm, paper-waves) or a TOML file")

@@ -1,15 +1,15 @@
-"""Fossen 6-DOF rigid-body dynamics of the reference vehicle (paper eqs. 1-5, VEHICLE.md §3).
+"""Fossen 6-DOF rigid-body dynamics of the reference vehicle (paper eqs. 1-5, docs/VEHICLE.md §3).
 
     eta_dot = J(eta) nu                                                   (eq. 1, J1 eq. 2, J2 eq. 3)
     M nu_dot + C_RB(nu) nu + C_A(nu_r) nu_r + D(nu_r) nu_r + g(eta) = tau + tau_wave   (eq. 5)
 
 with M = M_RB + M_A, nu_r = nu - [R^T u_f; 0] (u_f: current plus wave orbital velocity, NED)
 and tau_wave = [rho V R^T a_w + M_A,11 (R^T a_w - omega x R^T u_f); rho V r_b x R^T a_w]
-(Froude-Krylov plus added mass, VEHICLE.md §5). Here a_w is the derivative of the wave
+(Froude-Krylov plus added mass, docs/VEHICLE.md §5). Here a_w is the derivative of the wave
 velocity along the path of the point where it is evaluated (the filtered mean position by
 default): du_w/dt + (p_m_dot . grad) u_w. The ``omega x R^T u_f`` term is the rotation of the
 body frame: with it M_A multiplies d/dt nu_r exactly (Fossen 2021 §10.3, irrotational
-current). VEHICLE.md's form omits both; without the rotation term a pitching body in the
+current). docs/VEHICLE.md's form omits both; without the rotation term a pitching body in the
 medium preset picks up a second-order heave force of ~0.1 N (q times u_w through Zwd) and
 sinks ~0.3 m in 80 s, without the convective term the filter's leak drags it backwards at
 ~2 mm/s. Body origin CO = centre of buoyancy; CG at r_g below it.
@@ -54,7 +54,7 @@ DEFAULT_DT = 0.01
 #: the wave periods (at T = 1.5 s the orbit leaks through ~1/40, 90 deg lagged), short enough
 #: to follow a depth change. The residual spurious vertical drift is ~k a^2 e^(-2kz) / tau
 #: (5e-5 m/s for the medium preset at 0.75 m), against 8 mm/s when the kinematics are taken
-#: at the instantaneous position (VEHICLE.md §5). The filter's own velocity enters through
+#: at the instantaneous position (docs/VEHICLE.md §5). The filter's own velocity enters through
 #: the convective term (p_m_dot . grad) u_w, so the body is not dragged by the leak. For a
 #: vehicle transiting at speed V this term makes the Froude-Krylov part scale with the
 #: encounter frequency (omega - k V cos beta) / omega: 4 % low at 0.1 m/s into the preset
@@ -87,7 +87,7 @@ P_DEPTH = 135
 P_WMODE = 136
 N_P = 137
 
-#: where wave kinematics are evaluated (VEHICLE.md §5)
+#: where wave kinematics are evaluated (docs/VEHICLE.md §5)
 WAVE_AT_MEAN = "mean"      # low-pass filtered position: linear orbit, no drift (default)
 WAVE_AT_BODY = "body"      # instantaneous position, derivative along the body path: + Stokes drift
 
@@ -115,7 +115,7 @@ def J2(eta2: np.ndarray) -> np.ndarray:
 
 
 def rigid_body_mass(params: dict) -> np.ndarray:
-    """M_RB = H(r_g)^T diag(m, m, m, Ix, Iy, Iz) H(r_g) at CO (VEHICLE.md §3), shape (6, 6)."""
+    """M_RB = H(r_g)^T diag(m, m, m, Ix, Iy, Iz) H(r_g) at CO (docs/VEHICLE.md §3), shape (6, 6)."""
     return fossen.rigid_body_mass(params["m"], params["Ix"], params["Iy"], params["Iz"], params["r_bg"])
 
 
@@ -344,7 +344,7 @@ def rhs_nb(t, x, tau6, P, Wv, dx, wk):
             dx[THR + j] = 0.0
 
     # ... plus the fluid: Froude-Krylov rho V R^T a_w and added mass M_A,11 d/dt(R^T u_f)
-    # (VEHICLE.md section 5; the omega x term makes M_A act on nu_r_dot exactly, Fossen 10.3)
+    # (docs/VEHICLE.md §5; the omega x term makes M_A act on nu_r_dot exactly, Fossen 10.3)
     rhoV = P[P_RHOV]
     for i in range(3):
         s = rhoV * ab[i]

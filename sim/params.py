@@ -1,9 +1,9 @@
-"""Reference vehicle parameter set (VEHICLE.md §2): a Nessie-like hovering AUV.
+"""Reference vehicle parameter set (docs/VEHICLE.md §2): a Nessie-like hovering AUV.
 
-The keys are those of ``shared/reference/pvs_nessie_openloop_40s.json`` ("params") plus
+The keys are those of ``tests/data/reference/pvs_nessie_openloop_40s.json`` ("params") plus
 :data:`SIM_ONLY_KEYS`, true-vehicle keys the reference run does not have (their defaults are
 neutral, so the reference set is complete without them). Added-mass and damping entries are **positive magnitudes** (Fossen's -X_udot, -X_u, ...).
-The set is an engineering estimate, not identified on Nessie VI (see VEHICLE.md).
+The set is an engineering estimate, not identified on Nessie VI (see docs/VEHICLE.md).
 
 Units: SI. ``r_bg`` / ``r_bb`` are the CG / CB positions from the body origin CO (the centre
 of buoyancy), body frame, m. ``buoy_excess_N`` is B - W, N (positive: the vehicle floats up).
@@ -12,7 +12,7 @@ of buoyancy), body frame, m. ``buoy_excess_N`` is B - W, N (positive: the vehicl
 ``thrust_gain`` (dimensionless, > 0, default 1) scales the thrust the vehicle actually produces
 on every actuated axis: produced = gain x the saturated (and lagged) command. It is applied by
 :class:`sim.simulator.Simulator` (the actuator model), not by :mod:`sim.dynamics`, whose
-``tau`` is the produced force; the controller's nominal model never sees it (VEHICLE.md §2.2
+``tau`` is the produced force; the controller's nominal model never sees it (docs/VEHICLE.md §2.2
 sweeps it +-20 %).
 """
 from __future__ import annotations

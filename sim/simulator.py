@@ -42,7 +42,7 @@ RNG_STREAMS = ("waves", "sonar", "navigation", "scatter", "outliers")
 class ThrusterShape:
     """Static thruster imperfections between the saturated command and the produced thrust.
 
-    Per actuated axis X, Y, Z, N (VEHICLE.md §2, "optional"; §2.2 sweeps thruster gain +-20 %):
+    Per actuated axis X, Y, Z, N (docs/VEHICLE.md §2, "optional"; §2.2 sweeps thruster gain +-20 %):
     a command below ``deadband`` x tau_max in magnitude produces nothing; a reverse command
     produces 1 / ``reverse_ratio`` of its magnitude (propellers are weaker astern); the result
     is multiplied by ``gain``. The default is the ideal actuator.

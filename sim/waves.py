@@ -1,4 +1,4 @@
-"""Linear (Airy) waves with depth decay: regular waves and a JONSWAP sea (VEHICLE.md §5).
+"""Linear (Airy) waves with depth decay: regular waves and a JONSWAP sea (docs/VEHICLE.md §5).
 
 Conventions: NED, z measured *down* from the mean free surface, water depth ``h`` (m). Each
 component i has amplitude a_i (m), angular frequency omega_i (rad/s), wavenumber k_i (rad/m)
@@ -218,7 +218,7 @@ class WaveComponents:
 
     def averaged_over(self, length_m: float) -> "WaveComponents":
         """Components scaled by sin(kL/2) / (kL/2): the kinematics averaged over a hull of
-        length L (VEHICLE.md §5 limits: matters when lambda / L < 5; 0.94 at lambda = 5 L).
+        length L (docs/VEHICLE.md §5 limits: matters when lambda / L < 5; 0.94 at lambda = 5 L).
         Applied to every component, whatever the heading (a conservative simplification)."""
         if not (isinstance(length_m, (int, float)) and math.isfinite(length_m) and length_m > 0):
             raise ValueError(f"length_m: {length_m!r} must be a positive number of metres")
@@ -412,7 +412,7 @@ class JonswapSea:
 
 def reflect(comps: WaveComponents, wall_point, wall_normal_deg: float,
             coefficient: float) -> WaveComponents:
-    """Add the reflection of every component from a vertical wall (VEHICLE.md §5 option).
+    """Add the reflection of every component from a vertical wall (docs/VEHICLE.md §5 option).
 
     Each component of direction d gets a partner of amplitude R a, direction d - 2 (d.n) n and
     phase chosen so that the two are in phase on the wall plane n.x = n.p0: at R = 1 the
@@ -492,7 +492,7 @@ class ReflectedSea:
 
 
 def medium(direction_deg: float = 0.0, depth_m: float = DEFAULT_DEPTH_M) -> RegularWave:
-    """The "medium waves" preset: regular, H = 0.15 m, T = 1.5 s (VEHICLE.md §5)."""
+    """The "medium waves" preset: regular, H = 0.15 m, T = 1.5 s (docs/VEHICLE.md §5)."""
     return RegularWave(0.15, 1.5, direction_deg, depth_m)
 
 

@@ -138,7 +138,7 @@ def test_setpoint_bounds_and_degree_edge():
 
 
 def test_nominal_model_matches_vehicle_md_derived_M():
-    """VEHICLE.md §2.1: diag 52, 80, 85, 2.664, 2.614, 2.900; M[0,4] = +1.6, M[1,3] = -1.6."""
+    """docs/VEHICLE.md §2.1: diag 52, 80, 85, 2.664, 2.614, 2.900; M[0,4] = +1.6, M[1,3] = -1.6."""
     M = NominalModel.from_params().M
     np.testing.assert_allclose(np.diag(M), [52, 80, 85, 2.664, 2.614, 2.900], atol=1e-9)
     assert M[0, 4] == pytest.approx(1.6) and M[4, 0] == pytest.approx(1.6)

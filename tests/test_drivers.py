@@ -144,7 +144,7 @@ def test_dvl_pd0_real_file_split_with_garbage_and_a_bad_checksum(tmp_path, adcp)
         s = drv.drain()
         assert len(s) == 50
         assert drv.health.decode_errors >= 1
-        # PROTOCOLS.md §1.6: first ensemble u = +0.137, v = +0.058, w = +0.012 m/s
+        # docs/PROTOCOLS.md §1.6: first ensemble u = +0.137, v = +0.058, w = +0.012 m/s
         assert (s[0].u, s[0].v, s[0].w) == pytest.approx((0.137, 0.058, 0.012), abs=1e-9)
         assert s[0].altitude == pytest.approx(np.mean([14.23, 14.26, 13.69, 14.81]), abs=1e-9)
         assert all(x.valid for x in s)

@@ -88,7 +88,7 @@ def test_coriolis_matrices_are_skew_symmetric_and_do_no_work():
 
 
 def test_munk_moment_is_28_uv():
-    """C_A keeps the Munk moment (Yvd - Xud) u v = 28 u v N m (VEHICLE.md §3)."""
+    """C_A keeps the Munk moment (Yvd - Xud) u v = 28 u v N m (docs/VEHICLE.md §3)."""
     p = make_params()
     nu = np.array([0.3, 0.2, 0.0, 0.0, 0.0, 0.0])
     N_munk = -(dyn.coriolis_matrix(dyn.added_mass(p), nu) @ nu)[5]
@@ -148,7 +148,7 @@ def test_reference_run_matches_pvs_file_to_micrometres(reference):
     vel_err = np.abs(out[:, 7:13] - ref[:, 7:13]).max()
     print(f"reference run dt 10 ms: max position error {pos_err:.3e} m, angle {math.degrees(ang_err):.3e} deg,"
           f" velocity {vel_err:.3e}")
-    # brief: 1 mm / 0.05 deg; VEHICLE.md §7: 1e-5 m, 1e-5 rad for a correct RK4
+    # brief: 1 mm / 0.05 deg; docs/VEHICLE.md §7: 1e-5 m, 1e-5 rad for a correct RK4
     assert pos_err <= 1e-5 and ang_err <= 1e-5 and vel_err <= 1e-5
     assert pos_err <= 1e-3 and math.degrees(ang_err) <= 0.05
 
@@ -251,7 +251,7 @@ def test_current_drifts_an_unpowered_vehicle_to_current_speed():
 
 
 def test_free_neutral_body_rides_medium_wave_orbit_at_0p75m_without_sinking():
-    """VEHICLE.md §5: x and z amplitude 0.0196 m at 0.75 m, no spurious sinking (80 s)."""
+    """docs/VEHICLE.md §5: x and z amplitude 0.0196 m at 0.75 m, no spurious sinking (80 s)."""
     wave = medium().realise()
     a, k, om, h = wave.amp[0], wave.k[0], wave.omega[0], wave.depth_m
     z0 = 0.75
@@ -306,7 +306,7 @@ def test_yaw_stays_wrapped_while_spinning():
 
 
 def test_kinematics_at_the_body_adds_stokes_drift_of_linear_theory():
-    """VEHICLE.md §5 option: at the body with the material derivative: Stokes drift
+    """docs/VEHICLE.md §5 option: at the body with the material derivative: Stokes drift
     a^2 omega k e^(-2kz) = 2.9 mm/s at 0.75 m; the default (mean position) has none."""
     wave = medium().realise()
     a, k, om, h, z0 = wave.amp[0], wave.k[0], wave.omega[0], wave.depth_m, 0.75
@@ -356,7 +356,7 @@ def test_rk4_error_falls_16x_per_halved_step_on_a_smooth_model():
 
 @pytest.mark.parametrize("axis, inertia", [(3, 2.664), (4, 2.614)])
 def test_small_roll_pitch_decay_has_linear_damping_ratio_0p155(axis, inertia):
-    """zeta = D_lin / (2 sqrt(z_g W I)) = 0.155 (VEHICLE.md §2.1) from a 0.1 deg release."""
+    """zeta = D_lin / (2 sqrt(z_g W I)) = 0.155 (docs/VEHICLE.md §2.1) from a 0.1 deg release."""
     eta0 = np.zeros(6)
     eta0[2] = 1.0
     eta0[axis] = math.radians(0.1)

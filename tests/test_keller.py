@@ -1,4 +1,4 @@
-"""Keller bus codec: CRC, F48/F73/F74, exceptions, echo, streams; the PROTOCOLS.md §3 frames."""
+"""Keller bus codec: CRC, F48/F73/F74, exceptions, echo, streams; the docs/PROTOCOLS.md §3 frames."""
 from __future__ import annotations
 
 import struct
@@ -21,7 +21,7 @@ def test_crc16_modbus_check_values():
     assert encode_f48_request(2) == H("02 30 C4 00")
 
 
-# PROTOCOLS.md §3 worked frames: (request, response, channel, value)
+# docs/PROTOCOLS.md §3 worked frames: (request, response, channel, value)
 WORKED = [
     ("FA 49 01 A1 A7", "FA 49 3F 6D BA AC 00 1A 1B", 250, CH_P1, 0.9286296),
     ("01 49 01 50 D6", "01 49 3F 6D B1 53 00 E7 61", 1, CH_P1, 0.9284870),

@@ -1,6 +1,6 @@
 """MAVLink 2 round trips between the controller driver and the virtual ArduSub vehicle.
 
-Real pymavlink on both ends over UDP loopback (PROTOCOLS.md §5).
+Real pymavlink on both ends over UDP loopback (docs/PROTOCOLS.md §5).
 """
 from __future__ import annotations
 

@@ -48,7 +48,7 @@ def ooi_ensembles(path) -> list[dict]:
 
 
 # OOI names the four BT velocity slots in wire order; for ship/instrument data it calls slot 0
-# "forward" although RDI's ship order is stbd, fwd, up, err (PROTOCOLS.md §1.5) -- only the
+# "forward" although RDI's ship order is stbd, fwd, up, err (docs/PROTOCOLS.md §1.5) -- only the
 # order matters for comparing raw values.
 _SLOTS = {
     "adcp_bottom_track_earth": ("eastward", "northward", "upward", "error"),

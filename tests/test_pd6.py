@@ -12,7 +12,7 @@ from core.protocols.pd6 import (
     BAD, Pd6Stream, build_ensemble, decode_pd6, decode_pd6_line, encode_pd6, iter_pd6, to_dvl_sample,
 )
 
-# PROTOCOLS.md §1.7 (extract of the Pathfinder Guide's PD13 example, p.222)
+# docs/PROTOCOLS.md §1.7 (extract of the Pathfinder Guide's PD13 example, p.222)
 EXAMPLE = (b":SA, -2.31, +1.92, 75.20\r\n"
            b":TS,04081111563644,35.0,+21.0, 0.0,1524.0, 0\r\n"
            b":BI, +24, -6, -20, -4,A\r\n"

@@ -39,7 +39,7 @@ def beam_peaks(frame: SonarFrame, min_range: float = 0.8) -> np.ndarray:
 
 
 def wall_fix(frame: SonarFrame) -> tuple[float, float]:
-    """The VEHICLE.md §6 fix: beams within +-40 deg, peak, line X = s Y + d0 (median cut)."""
+    """The docs/VEHICLE.md §6 fix: beams within +-40 deg, peak, line X = s Y + d0 (median cut)."""
     sel = np.abs(frame.bearings) <= math.radians(40.0)
     a = frame.bearings[sel]
     r = beam_peaks(frame)[sel]
@@ -76,7 +76,7 @@ def test_fix_reads_about_1p7cm_long_for_wall_at_2p5m_500_bins():
     assert r.n_bins == 500 and r.n_beams == 256
     fixes = np.array([wall_fix(r.render(0.5 * i, pose(psi_deg=5.0), world)) for i in range(20)])
     d_mean = fixes[:, 0].mean()
-    assert 2.512 <= d_mean <= 2.527, d_mean           # VEHICLE.md: 2.516-2.518
+    assert 2.512 <= d_mean <= 2.527, d_mean           # docs/VEHICLE.md: 2.516-2.518
     assert fixes[:, 0].std() < 0.005
     assert abs(math.degrees(fixes[:, 1].mean()) - 5.0) < 0.2
 
@@ -304,7 +304,7 @@ def test_fresh_speckle_mode_has_the_same_statistics_as_the_pool():
 
 
 def _real_oculus_ping(data_dir) -> tuple[np.ndarray, float]:
-    """Decode the real Oculus SimplePingResult (PROTOCOLS.md §4.2) for the look comparison."""
+    """Decode the real Oculus SimplePingResult (docs/PROTOCOLS.md §4.2) for the look comparison."""
     b = (data_dir / "sonar" / "one_ping_8bit.raw").read_bytes()
     assert struct.unpack_from("<H", b, 0)[0] == 0x4F53 and struct.unpack_from("<H", b, 6)[0] == 0x23
     res = struct.unpack_from("<d", b, 98)[0]

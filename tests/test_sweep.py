@@ -1,4 +1,4 @@
-"""``sonarservo sweep`` (core/sweep.py): VEHICLE.md §2.2 robustness sweeps of the TRUE vehicle,
+"""``sonarservo sweep`` (core/sweep.py): docs/VEHICLE.md §2.2 robustness sweeps of the TRUE vehicle,
 and the thruster gain the sweep needs (sim.params ``thrust_gain``, applied by the Simulator)."""
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Keller Series 30 / 33X pressure transmitter as bus master (PROTOCOLS.md §3).
+"""Keller Series 30 / 33X pressure transmitter as bus master (docs/PROTOCOLS.md §3).
 
 RS-485 is half duplex: one request, then wait for its reply (or ``reply_timeout_s``) before
 the next. After every (re)open the driver sends F48 (initialise) once, then polls F73

@@ -1,4 +1,4 @@
-"""Teledyne RDI DVL over serial, PD0 binary or PD6 ASCII (PROTOCOLS.md §1).
+"""Teledyne RDI DVL over serial, PD0 binary or PD6 ASCII (docs/PROTOCOLS.md §1).
 
 The driver only listens: the DVL is expected to be set up to ping on its own (``CF11110``,
 ``CS``). Each ensemble is converted to a body-frame :class:`DvlSample` by the codec's

@@ -1,4 +1,4 @@
-"""KVH DSP-3000 fibre-optic gyro over serial (PROTOCOLS.md §2).
+"""KVH DSP-3000 fibre-optic gyro over serial (docs/PROTOCOLS.md §2).
 
 At every (re)open the driver sends the rate-mode command three times (``RRR``: the gyro can
 miss a byte), then decodes the 21-byte ASCII records with :class:`core.protocols.dsp3000.

@@ -1,4 +1,4 @@
-"""The autopilot (ArduSub-compatible) over MAVLink 2, controller side (PROTOCOLS.md §5).
+"""The autopilot (ArduSub-compatible) over MAVLink 2, controller side (docs/PROTOCOLS.md §5).
 
 The controller is a ground station: sysid 255 (ArduSub's ``SYSID_MYGCS``), compid 190. It
 sends HEARTBEAT at 1 Hz (type 6 GCS, autopilot 8 invalid), MANUAL_CONTROL at
@@ -34,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
-os.environ["MAVLINK20"] = "1"  # before pymavlink is imported anywhere (PROTOCOLS.md §5.1)
+os.environ["MAVLINK20"] = "1"  # before pymavlink is imported anywhere (docs/PROTOCOLS.md §5.1)
 from pymavlink import mavutil  # noqa: E402
 
 if mavutil.mavlink.WIRE_PROTOCOL_VERSION != "2.0":  # imported earlier without MAVLINK20
@@ -51,7 +51,7 @@ MAV_CMD_COMPONENT_ARM_DISARM = 400
 MAV_CMD_DO_SET_MODE = 176
 ARMED_BIT = 0x80  # MAV_MODE_FLAG_SAFETY_ARMED
 #: Failsafe and pilot-gain parameters read at connect and shown in the thrusters' health
-#: (PROTOCOLS.md §5.3: check them before trusting the vehicle's reaction to a lost link).
+#: (docs/PROTOCOLS.md §5.3: check them before trusting the vehicle's reaction to a lost link).
 CONNECT_PARAMS = ("FS_GCS_ENABLE", "FS_GCS_TIMEOUT", "FS_PILOT_INPUT", "FS_PILOT_TIMEOUT",
                   "JS_GAIN_DEFAULT", "SYSID_MYGCS")
 ARDUSUB_MODES = {0: "STABILIZE", 1: "ACRO", 2: "ALT_HOLD", 3: "AUTO", 4: "GUIDED", 7: "CIRCLE",

@@ -1,6 +1,6 @@
 """Imaging sonar sources: the Oculus M-series TCP client, and GLF log replay.
 
-Oculus (PROTOCOLS.md §4.2): connect to ``host:port`` (52100), send SimpleFire with the
+Oculus (docs/PROTOCOLS.md §4.2): connect to ``host:port`` (52100), send SimpleFire with the
 configured range (m), ping rate, gain and master mode, then read the byte stream (16-byte
 header + payload) through :class:`core.protocols.oculus.OculusStream`. Each
 SimplePingResult becomes a :class:`SonarFrame` stamped with its *capture* time, taken as the
@@ -8,7 +8,7 @@ arrival of its last byte minus the configured ``latency_s``. SimpleFire is re-se
 ``fire_every_s`` as a keep-alive (the sonar stops pinging without one). A dropped or refused
 connection is retried with backoff.
 
-GLF (Gemini logs, PROTOCOLS.md §4.1): frames are replayed at their recorded spacing.
+GLF (Gemini logs, docs/PROTOCOLS.md §4.1): frames are replayed at their recorded spacing.
 """
 from __future__ import annotations
 

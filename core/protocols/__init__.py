@@ -1,6 +1,6 @@
 """Device wire formats: decoders, incremental stream parsers and encoders.
 
-One module per format (``specs/PROTOCOLS.md`` §1-4), each with the same shape, which the
+One module per format (``docs/PROTOCOLS.md`` §1-4), each with the same shape, which the
 drivers and the virtual vehicle rely on:
 
 - a small frozen dataclass per record (``Pd0Ensemble``, ``Pd6Ensemble``, ``GyroRecord``,

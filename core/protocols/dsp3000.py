@@ -1,4 +1,4 @@
-"""KVH DSP-3000 fibre-optic gyro, 100 Hz ASCII variant (``specs/PROTOCOLS.md`` §2).
+"""KVH DSP-3000 fibre-optic gyro, 100 Hz ASCII variant (``docs/PROTOCOLS.md`` §2).
 
 Each output record is exactly 21 bytes::
 

@@ -1,4 +1,4 @@
-"""Tritech Gemini GLF log files: reader and writer (``specs/PROTOCOLS.md`` §4.1).
+"""Tritech Gemini GLF log files: reader and writer (``docs/PROTOCOLS.md`` §4.1).
 
 A GLF file is a ZIP archive holding an XML configuration (``.cfg``) and a binary ``.dat`` of
 records. Record header, 21 B little-endian::

@@ -1,4 +1,4 @@
-"""Keller bus (Series 30 / 33X pressure transmitters), ``specs/PROTOCOLS.md`` §3.
+"""Keller bus (Series 30 / 33X pressure transmitters), ``docs/PROTOCOLS.md`` §3.
 
 Frames on the RS-485 bus::
 
@@ -401,7 +401,7 @@ class KellerRequestStream(ByteStream):
 # --------------------------------------------------------------------------- conversion
 def depth_from_pressure(p1_abs_bar: float, p_atm_bar: float = 1.01325, rho: float = 998.0,
                         g: float = STANDARD_GRAVITY) -> float:
-    """Depth below the surface, m: ``z = (P1_abs - P_atm) * 1e5 / (rho g)`` (PROTOCOLS.md §3).
+    """Depth below the surface, m: ``z = (P1_abs - P_atm) * 1e5 / (rho g)`` (docs/PROTOCOLS.md §3).
 
     Parameters
     ----------

@@ -1,4 +1,4 @@
-"""Oculus M-series (Blueprint Subsea) network messages, ``specs/PROTOCOLS.md`` §4.2.
+"""Oculus M-series (Blueprint Subsea) network messages, ``docs/PROTOCOLS.md`` §4.2.
 
 Packed little-endian structures written from the spec tables (the Blueprint header is GPL;
 nothing is copied from it). Every message starts with a 16-byte header::

@@ -1,4 +1,4 @@
-"""Teledyne RDI PD0 binary ensembles (``specs/PROTOCOLS.md`` §1.2-1.6, §1.8).
+"""Teledyne RDI PD0 binary ensembles (``docs/PROTOCOLS.md`` §1.2-1.6, §1.8).
 
 Layout (all multi-byte fields little-endian)::
 
@@ -573,7 +573,7 @@ def beam_to_instrument(v_beam: np.ndarray, beam_angle: float, convex: bool = Tru
 
 def to_dvl_sample(ens: Pd0Ensemble, t: float, mounting_deg: float = 0.0,
                   attitude: tuple[float, float, float] | None = None) -> DvlSample:
-    """Body-frame vehicle velocity over the ground from a PD0 ensemble (PROTOCOLS.md §1.8).
+    """Body-frame vehicle velocity over the ground from a PD0 ensemble (docs/PROTOCOLS.md §1.8).
 
     PD0 bottom-track velocity is the bottom moving past the instrument, so with the DVL's
     axes aligned to the hull, ship frame (stbd, fwd, up) gives ``u = -V_fwd, v = -V_stbd,

@@ -1,4 +1,4 @@
-"""Teledyne RDI PD6 ASCII output (``specs/PROTOCOLS.md`` §1.7, Table 50).
+"""Teledyne RDI PD6 ASCII output (``docs/PROTOCOLS.md`` §1.7, Table 50).
 
 Lines ``:TAG,field,...`` ending CR LF, parsed by tag (line order differs between products):
 
@@ -302,7 +302,7 @@ def iter_pd6(data: bytes) -> list[Pd6Ensemble]:
 
 # --------------------------------------------------------------------------- conversion
 def to_dvl_sample(ens: Pd6Ensemble, t: float, mounting_deg: float = 0.0) -> DvlSample:
-    """Body velocity from ``:BS`` (vehicle over the bottom, PROTOCOLS.md §1.8):
+    """Body velocity from ``:BS`` (vehicle over the bottom, docs/PROTOCOLS.md §1.8):
     ``u = L, v = T, w = -N``, then rotated by the mounting yaw (deg, clockwise seen from
     above, ``v_body = Rz(mounting) v_dvl``). Invalid (NaN) when ``:BS`` is missing, status
     V or a component is -32768. ``altitude`` from the ``:BD`` range, m."""

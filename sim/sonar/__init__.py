@@ -1,6 +1,6 @@
 """Imaging-sonar frame rendering: a forward-looking multibeam (Tritech Gemini 720i-like).
 
-The model follows VEHICLE.md §6. Per frame:
+The model follows docs/VEHICLE.md §6. Per frame:
 
 1. **Geometry.** Every beam (``n_beams`` over ``fov_deg``, bearing positive to starboard,
    increasing with the column) is sampled by ``n_elevation_rays`` rays across the vertical
@@ -32,14 +32,14 @@ The model follows VEHICLE.md §6. Per frame:
 6. **Sidelobes** (optional): each beam of a range bin picks up ``sidelobe_level`` x the
    bin's summed echo over all beams (arcs across the fan at bright walls).
 7. **Beam overlap** (adjacent beams share ~2/3 of their speckle, as measured on the real
-   Oculus ping in ``shared/data/sonar``): a [1, 2, 1] / 4 kernel across beams; optional 5x5
+   Oculus ping in ``tests/data/sonar``): a [1, 2, 1] / 4 kernel across beams; optional 5x5
    Gaussian blur (Stonefish); then log 8-bit quantisation over ``[db_min, db_max]`` dB by
    a 17-bit float lookup table. Overlap and quantisation run in one numba pass.
 
 Intensities are relative: a square-on wall of reflectivity 1 at ``reference_range`` peaks
 at a mean of 1 (0 dB) before speckle.
 
-Range bias (kept on purpose, VEHICLE.md §6): rays across the vertical aperture meet a wall
+Range bias (kept on purpose, docs/VEHICLE.md §6): rays across the vertical aperture meet a wall
 at slant range ``r0 / cos(e)`` and the one-bin pulse puts the echo centroid ``bin_m / 2``
 beyond the hit; a wall at 2.5 m with 500 bins over 0.3-8 m reads about +1.7 cm long.
 

@@ -1,4 +1,4 @@
-"""Imaging-sonar parameters: :class:`SonarConfig` (Gemini 720i defaults, VEHICLE.md §6) and
+"""Imaging-sonar parameters: :class:`SonarConfig` (Gemini 720i defaults, docs/VEHICLE.md §6) and
 the vehicle's own fixed returns (:class:`BodyReturn`)."""
 from __future__ import annotations
 
@@ -40,7 +40,7 @@ def _default_body_returns() -> tuple[BodyReturn, ...]:
 
 @dataclass(frozen=True, slots=True)
 class SonarConfig:
-    """Imaging sonar parameters. Defaults: Gemini 720i as used in the paper (VEHICLE.md §6).
+    """Imaging sonar parameters. Defaults: Gemini 720i as used in the paper (docs/VEHICLE.md §6).
 
     Attributes
     ----------

@@ -1,4 +1,4 @@
-"""Sonar geometry (VEHICLE.md §6, steps 1-2): the beams' elevation pattern, every ray's
+"""Sonar geometry (docs/VEHICLE.md §6, steps 1-2): the beams' elevation pattern, every ray's
 nearest hit on walls, posts, floor and surface, and the echo deposits per (bin, beam).
 
 Each compiled kernel (``*_nb``) has its readable numpy reference beside it
@@ -16,7 +16,7 @@ from sim.world import World
 
 
 def _elevation_pattern(e: np.ndarray, bw: float) -> np.ndarray:
-    """sinc^2 elevation pattern, -3 dB at +-bw/2 (VEHICLE.md §6); e and bw in rad."""
+    """sinc^2 elevation pattern, -3 dB at +-bw/2 (docs/VEHICLE.md §6); e and bw in rad."""
     x = 0.884 * math.pi * np.sin(e) / bw
     return np.sinc(x / math.pi) ** 2  # np.sinc(y) = sin(pi y)/(pi y)
 

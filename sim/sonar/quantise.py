@@ -1,4 +1,4 @@
-"""Beam overlap and log 8-bit quantisation (VEHICLE.md §6, step 7), one compiled pass."""
+"""Beam overlap and log 8-bit quantisation (docs/VEHICLE.md §6, step 7), one compiled pass."""
 from __future__ import annotations
 
 import functools

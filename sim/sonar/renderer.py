@@ -1,5 +1,5 @@
 """The imaging-sonar renderer: :class:`SonarRenderer` puts together the geometry, the fixed
-returns, clutter, speckle, sidelobes and quantisation of VEHICLE.md §6 into one frame."""
+returns, clutter, speckle, sidelobes and quantisation of docs/VEHICLE.md §6 into one frame."""
 from __future__ import annotations
 
 import math

@@ -1,4 +1,4 @@
-"""Speckle (VEHICLE.md §6, step 5): unit-mean multiplicative noise of a fully developed
+"""Speckle (docs/VEHICLE.md §6, step 5): unit-mean multiplicative noise of a fully developed
 diffuse echo."""
 from __future__ import annotations
 

@@ -11,7 +11,7 @@ from core.drivers.mavlink import ARDUSUB_MODES, ARMED_BIT, GCS_SYSID, ManualScal
 
 
 class MavlinkVehicle:
-    """ArduSub-like MAVLink 2 vehicle side (PROTOCOLS.md §5) on a UDP connection.
+    """ArduSub-like MAVLink 2 vehicle side (docs/PROTOCOLS.md §5) on a UDP connection.
 
     Sends HEARTBEAT at 1 Hz as type 12 (submarine), autopilot 3 (ArduPilot), custom_mode the
     current mode (``initial_mode``, 19 MANUAL by default; DO_SET_MODE 176 changes it; the

@@ -9,7 +9,7 @@ from sim.virtual.pty import PtyDevice
 class Dsp3000Device:
     """A KVH DSP-3000 (100 Hz ASCII) on a pty: one 21-byte record every 1/rate_hz.
 
-    Honours the host commands (PROTOCOLS.md §2): ``R`` rate (deg/s, averaged over the
+    Honours the host commands (docs/PROTOCOLS.md §2): ``R`` rate (deg/s, averaged over the
     record interval, the power-up default), ``A`` incremental angle since the last record
     (deg), ``P`` integrated angle mod 360 (deg), ``Z`` zero the integrated angle.
     """

@@ -7,7 +7,7 @@ from sim.virtual.pty import PtyDevice
 
 
 class KellerSlave:
-    """A Keller Series 33X transmitter on a pty, answering the bus master (PROTOCOLS.md §3).
+    """A Keller Series 33X transmitter on a pty, answering the bus master (docs/PROTOCOLS.md §3).
 
     Before the first F48 since power-up every F73/F74 is answered with exception 32; F48
     replies STAT 0 on its first call, 1 afterwards. F73 channels: 1 P1 (bar, absolute), 2 P2

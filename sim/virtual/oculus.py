@@ -12,7 +12,7 @@ PING_RATE_HZ = {0: 10.0, 1: 15.0, 2: 40.0, 3: 5.0, 4: 2.0, 5: 0.0}
 
 
 class OculusServer:
-    """An Oculus M-series sonar head on TCP loopback (PROTOCOLS.md §4.2).
+    """An Oculus M-series sonar head on TCP loopback (docs/PROTOCOLS.md §4.2).
 
     It pings only once a client has sent SimpleFire, and honours the latest one: frames are
     sent no faster than its ping rate (the simulator's frames are decimated to it; standby
