@@ -6,13 +6,17 @@ from __future__ import annotations
 
 import os
 import socket
+import subprocess
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from core.drivers import LinkError
-from core.drivers.mavlink import ManualScaling, MavlinkAutopilot, load_signing_key, mavutil
+from core.drivers.mavlink import (ManualScaling, MavlinkAutopilot, load_signing_key, mavlink,
+                                  mavlink2_connection)
 from sim.virtual import MavlinkVehicle
 
 from helpers import wait_for
@@ -36,6 +40,30 @@ def pair(request):
     yield ap, veh
     ap.close()
     veh.close()
+
+
+FRESH_PROCESS = """
+import os, socket, sys
+from pymavlink import mavutil
+before = dict(os.environ)
+import core.drivers.mavlink as M, core.hwlink, sim.virtual
+assert dict(os.environ) == before, sorted(set(os.environ) ^ set(before))
+rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+rx.bind(("127.0.0.1", 0))
+rx.settimeout(3.0)
+conn = M.mavlink2_connection(f"udpout:127.0.0.1:{rx.getsockname()[1]}", source_system=255)
+conn.mav.heartbeat_send(M.mavlink.MAV_TYPE_GCS, M.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+print(rx.recv(300)[0], conn.WIRE_PROTOCOL_VERSION)
+"""
+
+
+def test_import_changes_no_environment_and_connections_speak_mavlink2():
+    """In a fresh process: importing the driver and the virtual vehicle sets no variable
+    (pymavlink's own import aside), and a connection opened afterwards frames MAVLink 2."""
+    out = subprocess.run([sys.executable, "-c", FRESH_PROCESS], cwd=Path(__file__).parents[1],
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == [str(mavlink.PROTOCOL_MARKER_V2), "2.0"]  # 0xFD, not 0xFE
 
 
 def test_manual_scaling_maps_full_scale_to_1000_and_heave_down_below_500():
@@ -103,13 +131,13 @@ def test_arm_timeout_gives_clear_error_when_no_vehicle():
 
 def test_manual_control_from_wrong_sysid_is_dropped():
     port = free_udp_port()
-    gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=200, source_component=190)
+    gcs = mavlink2_connection(f"udpin:127.0.0.1:{port}", source_system=200, source_component=190)
     veh = MavlinkVehicle(f"udpout:127.0.0.1:{port}")
     try:
         assert gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=3) is not None
-        gcs.mav.command_long_send(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)
+        gcs.mav.command_long_send(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
         ack = gcs.recv_match(type="COMMAND_ACK", blocking=True, timeout=2)
-        assert ack is not None and ack.result == 0 and veh.armed  # arming is not filtered
+        assert ack is not None and ack.result == mavlink.MAV_RESULT_ACCEPTED and veh.armed  # arming is not filtered
         for _ in range(5):
             gcs.mav.manual_control_send(1, 800, 0, 500, 0, 0)
             time.sleep(0.02)
@@ -182,21 +210,21 @@ def test_pilot_input_timeout_disarms():
     """GCS keeps its heartbeat but stops MANUAL_CONTROL: neutral then disarm at the timeout
     (1.2 s here to keep the test short; the 3 s default runs in test_virtual_vehicle)."""
     port = free_udp_port()
-    gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255, source_component=190)
+    gcs = mavlink2_connection(f"udpin:127.0.0.1:{port}", source_system=255, source_component=190)
     veh = MavlinkVehicle(f"udpout:127.0.0.1:{port}", pilot_timeout_s=1.2)
     try:
         assert gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=3) is not None
-        gcs.mav.heartbeat_send(6, 8, 0, 0, 0)
-        gcs.mav.command_long_send(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)
+        gcs.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        gcs.mav.command_long_send(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
         assert gcs.recv_match(type="COMMAND_ACK", blocking=True, timeout=2) is not None
         gcs.mav.manual_control_send(1, 600, 0, 500, 0, 0)
         assert wait_for(lambda: veh.manual[0] == 600, 1.0)
         t_last = time.monotonic()
         armed_seen_until = t_last
         while time.monotonic() - t_last < 2.5:
-            gcs.mav.heartbeat_send(6, 8, 0, 0, 0)
+            gcs.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
             hb = gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=0.5)
-            if hb is not None and hb.base_mode & 0x80:
+            if hb is not None and hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED:
                 armed_seen_until = time.monotonic()
             if not veh.armed:
                 break
@@ -205,7 +233,7 @@ def test_pilot_input_timeout_disarms():
         assert veh.failsafe == "pilot input" and veh.manual == (0, 0, 500, 0)
         np.testing.assert_array_equal(veh.tau(), np.zeros(4))
         hb = gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=1.5)
-        assert hb is not None and not hb.base_mode & 0x80
+        assert hb is not None and not hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
         assert armed_seen_until - t_last < 1.5
     finally:
         gcs.close()
@@ -285,12 +313,12 @@ def test_hardware_link_sets_manual_mode_before_arming(tmp_path):
     from core.hwlink import HardwareLink
     from core.linkfile import parse_linkfile
     port = free_udp_port()
-    veh = MavlinkVehicle(f"udpout:127.0.0.1:{port}", initial_mode=0)  # booted in STABILIZE
+    veh = MavlinkVehicle(f"udpout:127.0.0.1:{port}", initial_mode=mavlink.SUB_MODE_STABILIZE)
     hw = HardwareLink(parse_linkfile(f'[autopilot]\nurl = "udpin:127.0.0.1:{port}"\n'))
     try:
         assert wait_for(lambda: hw.autopilot.mode == "STABILIZE", 3.0)
         hw.arm()
-        assert veh.custom_mode == 19 and veh.armed
+        assert veh.custom_mode == mavlink.SUB_MODE_MANUAL and veh.armed
         assert [e for _, e in veh.events] == ["mode MANUAL", "armed"]
         assert wait_for(lambda: "armed MANUAL" in hw.health()["thrusters"].detail, 2.0)
         with pytest.raises(ValueError, match="unknown ArduSub mode 'FLY'"):
@@ -319,12 +347,14 @@ def test_attitude_and_scaled_pressure2_become_samples(pair):
 def test_heartbeat_from_another_component_or_system_does_not_set_armed():
     port = free_udp_port()
     ap = MavlinkAutopilot(f"udpin:127.0.0.1:{port}")
-    cams = [mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=1, source_component=100),
-            mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=2, source_component=1)]
+    cams = [mavlink2_connection(f"udpout:127.0.0.1:{port}", source_system=1, source_component=100),
+            mavlink2_connection(f"udpout:127.0.0.1:{port}", source_system=2, source_component=1)]
     try:
         for _ in range(5):
             for c in cams:  # armed submarines, but not sysid 1 / compid 1
-                c.mav.heartbeat_send(12, 3, 0x80 | 1, 19, 4)
+                c.mav.heartbeat_send(mavlink.MAV_TYPE_SUBMARINE, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                                     mavlink.MAV_MODE_FLAG_SAFETY_ARMED | mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                                     mavlink.SUB_MODE_MANUAL, mavlink.MAV_STATE_ACTIVE)
             time.sleep(0.05)
         time.sleep(0.1)
         assert not ap.vehicle_seen and not ap.armed

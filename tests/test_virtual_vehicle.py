@@ -8,7 +8,7 @@ import time
 import numpy as np
 import pytest
 
-from core.drivers.mavlink import mavutil
+from core.drivers.mavlink import mavlink, mavlink2_connection
 from core.hwlink import HardwareLink
 from core.linkfile import load_linkfile
 from core.protocols.dsp3000 import Dsp3000Stream
@@ -73,14 +73,16 @@ def test_every_device_delivers_through_hardware_link_at_its_rate(veh):
 
 
 def test_armed_thrust_reaches_the_simulator_and_pilot_timeout_zeroes_it(veh):
-    gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{veh.mav_port}", source_system=255, source_component=190)
+    gcs = mavlink2_connection(f"udpin:127.0.0.1:{veh.mav_port}", source_system=255, source_component=190)
     try:
         hb = gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=3)
-        assert hb is not None and hb.type == 12 and hb.autopilot == 3 and hb.get_srcSystem() == 1
-        gcs.mav.heartbeat_send(6, 8, 0, 0, 0)
-        gcs.mav.command_long_send(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)
+        assert hb is not None and hb.get_srcSystem() == 1
+        assert (hb.type, hb.autopilot) == (mavlink.MAV_TYPE_SUBMARINE, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA)
+        gcs.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        gcs.mav.command_long_send(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
         ack = gcs.recv_match(type="COMMAND_ACK", blocking=True, timeout=2)
-        assert ack is not None and ack.command == 400 and ack.result == 0
+        assert ack is not None and ack.command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM
+        assert ack.result == mavlink.MAV_RESULT_ACCEPTED
         for _ in range(5):
             gcs.mav.manual_control_send(1, 500, 0, 500, -250, 0)  # half surge, quarter yaw to port
             time.sleep(0.1)

@@ -1,9 +1,10 @@
 """The autopilot (ArduSub-compatible) over MAVLink 2, controller side (docs/PROTOCOLS.md §5).
 
 The controller is a ground station: sysid 255 (ArduSub's ``SYSID_MYGCS``), compid 190. It
-sends HEARTBEAT at 1 Hz (type 6 GCS, autopilot 8 invalid), MANUAL_CONTROL at
-``manual_hz`` (>= 10 Hz) and COMMAND_LONG 400 to arm and disarm, checking the COMMAND_ACK.
-It reads the vehicle's HEARTBEAT (armed = ``base_mode`` bit 7; only from sysid
+sends HEARTBEAT at 1 Hz (``MAV_TYPE_GCS``, ``MAV_AUTOPILOT_INVALID``), MANUAL_CONTROL at
+``manual_hz`` (>= 10 Hz) and COMMAND_LONG ``MAV_CMD_COMPONENT_ARM_DISARM`` to arm and disarm,
+checking the COMMAND_ACK. It reads the vehicle's HEARTBEAT (armed =
+``base_mode & MAV_MODE_FLAG_SAFETY_ARMED``; only from sysid
 ``target_system``, compid ``target_component``), ATTITUDE and SCALED_PRESSURE2.
 
 Thrust scaling (documented, configurable per axis): with full-scale forces
@@ -34,28 +35,47 @@ from pathlib import Path
 
 import numpy as np
 
-os.environ["MAVLINK20"] = "1"  # before pymavlink is imported anywhere (docs/PROTOCOLS.md §5.1)
-from pymavlink import mavutil  # noqa: E402
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-if mavutil.mavlink.WIRE_PROTOCOL_VERSION != "2.0":  # imported earlier without MAVLINK20
-    mavutil.set_dialect("ardupilotmega")
-mavlink = mavutil.mavlink
+from core.drivers import HealthTracker, LinkError
+from core.messages import AttitudeSample, AutopilotState, DepthSample, LinkHealth
 
-from core.drivers import HealthTracker, LinkError  # noqa: E402
-from core.messages import AttitudeSample, AutopilotState, DepthSample, LinkHealth  # noqa: E402
-
+#: The dialect both ends speak: ArduPilot's, MAVLink 2 framing (docs/PROTOCOLS.md §5.1).
+DIALECT = "ardupilotmega"
 GCS_SYSID = 255
 GCS_COMPID = 190
 G = 9.81
-MAV_CMD_COMPONENT_ARM_DISARM = 400
-MAV_CMD_DO_SET_MODE = 176
-ARMED_BIT = 0x80  # MAV_MODE_FLAG_SAFETY_ARMED
 #: Failsafe and pilot-gain parameters read at connect and shown in the thrusters' health
 #: (docs/PROTOCOLS.md §5.3: check them before trusting the vehicle's reaction to a lost link).
 CONNECT_PARAMS = ("FS_GCS_ENABLE", "FS_GCS_TIMEOUT", "FS_PILOT_INPUT", "FS_PILOT_TIMEOUT",
                   "JS_GAIN_DEFAULT", "SYSID_MYGCS")
-ARDUSUB_MODES = {0: "STABILIZE", 1: "ACRO", 2: "ALT_HOLD", 3: "AUTO", 4: "GUIDED", 7: "CIRCLE",
-                 9: "SURFACE", 16: "POSHOLD", 19: "MANUAL", 20: "MOTOR_DETECT", 21: "SURFTRAK"}
+#: ArduSub flight modes, custom_mode -> name, from the dialect's SUB_MODE enum
+#: (``SUB_MODE_MANUAL`` = 19 -> "MANUAL").
+ARDUSUB_MODES = {code: e.name.removeprefix("SUB_MODE_") for code, e in mavlink.enums["SUB_MODE"].items()
+                 if not e.name.endswith("_ENUM_END")}
+
+
+def mavlink2_connection(url: str, **kw) -> mavutil.mavfile:
+    """Open a pymavlink connection that speaks MAVLink 2 in the :data:`DIALECT`.
+
+    pymavlink chooses the wire version when it loads a dialect, from the ``MAVLINK20``
+    environment variable (its documented switch; ``mavutil.set_dialect`` reads it): it is set
+    here, when a connection is opened, never at import. ``kw`` goes to
+    ``mavutil.mavlink_connection`` (``baud``, ``source_system``, ...).
+
+    Raises
+    ------
+    LinkError
+        If pymavlink still built a MAVLink 1 connection (no signing, no extensions).
+    """
+    os.environ.setdefault("MAVLINK20", "1")
+    conn = mavutil.mavlink_connection(url, dialect=DIALECT, **kw)
+    if conn.WIRE_PROTOCOL_VERSION != mavlink.WIRE_PROTOCOL_VERSION:
+        conn.close()
+        raise LinkError(f"autopilot: pymavlink opened {url} as MAVLink {conn.WIRE_PROTOCOL_VERSION}, "
+                        f"MAVLink {mavlink.WIRE_PROTOCOL_VERSION} needed")
+    return conn
 
 
 def load_signing_key(path: str | os.PathLike) -> bytes:
@@ -167,8 +187,8 @@ class MavlinkAutopilot:
         self.command_timeout_s = float(command_timeout_s)
         self.rho = float(rho)
         self.p_atm_pa = float(p_atm_bar) * 1e5
-        self._conn = mavutil.mavlink_connection(url, baud=baud, source_system=sysid,
-                                                source_component=compid, autoreconnect=True)
+        self._conn = mavlink2_connection(url, baud=baud, source_system=sysid,
+                                         source_component=compid, autoreconnect=True)
         if signing_key is not None:
             self._conn.setup_signing(bytes(signing_key), sign_outgoing=True)
         self._send_lock = threading.Lock()
@@ -280,32 +300,34 @@ class MavlinkAutopilot:
             self._last_hb_sent = time.monotonic()
 
     def arm(self) -> None:
-        """Arm by COMMAND_LONG 400 (param1 = 1); raises LinkError without an accepting ACK."""
-        self._command_long(MAV_CMD_COMPONENT_ARM_DISARM, "arm", 1.0)
+        """Arm by COMMAND_LONG ``MAV_CMD_COMPONENT_ARM_DISARM`` (param1 = 1); raises LinkError
+        without an accepting ACK."""
+        self._command_long(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, "arm", 1.0)
         with self._state_lock:
             self._armed = True  # the next heartbeat confirms or corrects it
 
     def disarm(self) -> None:
-        """Disarm by COMMAND_LONG 400 (param1 = 0); raises LinkError without an accepting ACK."""
+        """Disarm by COMMAND_LONG ``MAV_CMD_COMPONENT_ARM_DISARM`` (param1 = 0); raises LinkError
+        without an accepting ACK."""
         with self._state_lock:
             self._tau = np.zeros(4)
-        self._command_long(MAV_CMD_COMPONENT_ARM_DISARM, "disarm", 0.0)
+        self._command_long(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, "disarm", 0.0)
         with self._state_lock:
             self._armed = False
 
     def set_mode(self, mode: str) -> None:
-        """Switch the flight mode by COMMAND_LONG 176 (DO_SET_MODE, custom mode), ACK checked.
+        """Switch the flight mode by COMMAND_LONG MAV_CMD_DO_SET_MODE (custom mode), ACK checked.
 
         Parameters
         ----------
         mode : str
-            ArduSub mode name, e.g. "MANUAL" (19): the wrench controller needs a mode in which
-            MANUAL_CONTROL maps straight to thrust.
+            ArduSub mode name (:data:`ARDUSUB_MODES`), e.g. "MANUAL" (``SUB_MODE_MANUAL``): the
+            wrench controller needs a mode in which MANUAL_CONTROL maps straight to thrust.
         """
         codes = {v: k for k, v in ARDUSUB_MODES.items()}
         if mode not in codes:
             raise ValueError(f"autopilot: unknown ArduSub mode {mode!r} (expected one of {', '.join(codes)})")
-        self._command_long(MAV_CMD_DO_SET_MODE, f"set mode {mode}",
+        self._command_long(mavlink.MAV_CMD_DO_SET_MODE, f"set mode {mode}",
                            float(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(codes[mode]))
         with self._state_lock:
             self.mode = mode
@@ -373,7 +395,7 @@ class MavlinkAutopilot:
             if mtype == "HEARTBEAT":
                 if msg.get_srcComponent() != self.target_component or msg.type == mavlink.MAV_TYPE_GCS:
                     continue
-                armed = bool(msg.base_mode & ARMED_BIT)
+                armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
                 mode = ARDUSUB_MODES.get(msg.custom_mode, str(msg.custom_mode))
                 with self._state_lock:
                     self._armed = armed

@@ -7,18 +7,19 @@ import time
 
 import numpy as np
 
-from core.drivers.mavlink import ARDUSUB_MODES, ARMED_BIT, GCS_SYSID, ManualScaling, mavlink, mavutil
+from core.drivers.mavlink import (ARDUSUB_MODES, GCS_SYSID, NEUTRAL, ManualScaling, mavlink,
+                                  mavlink2_connection)
 
 
 class MavlinkVehicle:
     """ArduSub-like MAVLink 2 vehicle side (docs/PROTOCOLS.md §5) on a UDP connection.
 
-    Sends HEARTBEAT at 1 Hz as type 12 (submarine), autopilot 3 (ArduPilot), custom_mode the
-    current mode (``initial_mode``, 19 MANUAL by default; DO_SET_MODE 176 changes it; the
-    thrust mapping is the same in every mode); ATTITUDE and SCALED_PRESSURE2 when
-    :meth:`publish` is called. Accepts
-    MANUAL_CONTROL only from sysid ``gcs_sysid`` with target = its own sysid, and
-    COMMAND_LONG 400 arm/disarm from anyone (answered by COMMAND_ACK), as ArduSub does.
+    Sends HEARTBEAT at 1 Hz as ``MAV_TYPE_SUBMARINE``, ``MAV_AUTOPILOT_ARDUPILOTMEGA``,
+    custom_mode the current mode (``initial_mode``, ``SUB_MODE_MANUAL`` by default;
+    ``MAV_CMD_DO_SET_MODE`` changes it; the thrust mapping is the same in every mode);
+    ATTITUDE and SCALED_PRESSURE2 when :meth:`publish` is called. Accepts MANUAL_CONTROL only
+    from sysid ``gcs_sysid`` with target = its own sysid, and COMMAND_LONG
+    ``MAV_CMD_COMPONENT_ARM_DISARM`` from anyone (answered by COMMAND_ACK), as ArduSub does.
 
     Failsafes (ArduSub defaults): no MANUAL_CONTROL for ``pilot_timeout_s`` while armed ->
     neutral, then disarm (FS_PILOT_INPUT = 2); no GCS heartbeat for ``gcs_timeout_s`` once
@@ -37,7 +38,8 @@ class MavlinkVehicle:
     def __init__(self, url: str, *, sysid: int = 1, compid: int = 1, gcs_sysid: int = GCS_SYSID,
                  scaling: ManualScaling | None = None, signing_key: bytes | None = None,
                  pilot_timeout_s: float = 3.0, gcs_timeout_s: float = 5.0,
-                 p_atm_bar: float = 1.01325, rho: float = 1000.0, initial_mode: int = 19) -> None:
+                 p_atm_bar: float = 1.01325, rho: float = 1000.0,
+                 initial_mode: int = mavlink.SUB_MODE_MANUAL) -> None:
         self.sysid = sysid
         self.gcs_sysid = gcs_sysid
         self.scaling = scaling or ManualScaling()
@@ -45,12 +47,12 @@ class MavlinkVehicle:
         self.gcs_timeout_s = gcs_timeout_s
         self.p_atm_bar = p_atm_bar
         self.rho = rho
-        self.conn = mavutil.mavlink_connection(url, source_system=sysid, source_component=compid)
+        self.conn = mavlink2_connection(url, source_system=sysid, source_component=compid)
         if signing_key is not None:
             self.conn.setup_signing(bytes(signing_key), sign_outgoing=True)
         self._lock = threading.Lock()
         self.armed = False
-        self.manual = (0, 0, 500, 0)
+        self.manual = NEUTRAL
         self.manual_count = 0
         self.manual_rejected = 0
         self.last_manual_t = -math.inf
@@ -88,7 +90,8 @@ class MavlinkVehicle:
         self.events.append((time.monotonic(), text))
 
     def _heartbeat(self) -> None:
-        base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (ARMED_BIT if self.armed else 0)
+        armed = mavlink.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0
+        base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | armed
         status = mavlink.MAV_STATE_ACTIVE if self.armed else mavlink.MAV_STATE_STANDBY
         self.conn.mav.heartbeat_send(mavlink.MAV_TYPE_SUBMARINE, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
                                      base, self.custom_mode, status)
@@ -116,7 +119,7 @@ class MavlinkVehicle:
                                                mavlink.MAV_PARAM_TYPE_REAL32, len(names),
                                                names.index(name))
         elif mtype == "COMMAND_LONG" and msg.target_system == self.sysid:
-            if msg.command == 176:  # DO_SET_MODE, custom mode in param2
+            if msg.command == mavlink.MAV_CMD_DO_SET_MODE:  # custom mode in param2
                 code = int(round(msg.param2))
                 if int(msg.param1) & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED and code in ARDUSUB_MODES:
                     self.custom_mode = code
@@ -124,11 +127,11 @@ class MavlinkVehicle:
                     result = mavlink.MAV_RESULT_ACCEPTED
                 else:
                     result = mavlink.MAV_RESULT_DENIED
-            elif msg.command == 400:
+            elif msg.command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
                 arm = msg.param1 > 0.5
                 if arm and not self.armed:
                     self.last_manual_t = now  # the pilot-input timer starts at arming
-                    self.manual = (0, 0, 500, 0)
+                    self.manual = NEUTRAL
                 self.armed = arm
                 self.failsafe = ""
                 self._event("armed" if arm else "disarmed")
@@ -142,12 +145,12 @@ class MavlinkVehicle:
         if not self.armed:
             return
         if now - self.last_manual_t > self.pilot_timeout_s:
-            self.manual = (0, 0, 500, 0)  # neutral first, then disarm (FS_PILOT_INPUT = 2)
+            self.manual = NEUTRAL  # neutral first, then disarm (FS_PILOT_INPUT = 2)
             self.armed = False
             self.failsafe = "pilot input"
             self._event("failsafe: pilot input timeout, disarmed")
         elif self.gcs_seen and now - self.last_gcs_hb_t > self.gcs_timeout_s:
-            self.manual = (0, 0, 500, 0)
+            self.manual = NEUTRAL
             self.armed = False
             self.failsafe = "gcs heartbeat"
             self._event("failsafe: GCS heartbeat lost, disarmed")
