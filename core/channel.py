@@ -41,16 +41,19 @@ import hashlib
 import ipaddress
 import itertools
 import json
+import math
 import os
 import stat
 import struct
 import time
+from collections import OrderedDict
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
 import zmq
+import zmq.utils.z85  # explicit: `import zmq` alone does not load it (a client-only process failed)
 
 DEFAULT_ADDRESS = "tcp://127.0.0.1:47800"
 MAX_BINS = 400
@@ -58,6 +61,13 @@ MAX_BEAMS = 256
 TOPIC_TELEMETRY = b"T"
 TOPIC_FRAME = b"F"
 MIN_KEY_BYTES = 16
+#: Largest command the core parses, bytes; a longer one is answered with an error ack unread.
+MAX_COMMAND_BYTES = 16 * 1024
+#: Largest message libzmq accepts on the command socket at all; a peer sending more is
+#: disconnected by libzmq before the bytes reach Python.
+MAX_WIRE_BYTES = 64 * 1024
+#: Operations that only ever make the vehicle safer: never rate limited.
+SAFE_OPS = frozenset({"stop", "disarm"})
 
 
 class ChannelError(Exception):
@@ -131,6 +141,58 @@ def is_loopback(host: str) -> bool:
         return ipaddress.ip_address(host).is_loopback
     except ValueError:
         return False
+
+
+# --------------------------------------------------------------------------- command budget
+@dataclass(frozen=True, slots=True)
+class CommandBudget:
+    """How much command work one control tick may do, and how fast one client may command.
+
+    Attributes
+    ----------
+    max_commands : int
+        Commands read per :meth:`CoreServer.serve_commands` call (one call per tick); the rest
+        wait in their sockets for the next tick (libzmq fair-queues between clients, so one
+        flooding client cannot hold back another's STOP).
+    max_time_s : float
+        Wall time per call, s: no further command is read once it is spent.
+    rate_hz, burst : float
+        Per-client token bucket: ``burst`` commands at once, refilled at ``rate_hz``. A command
+        over it is answered ``rate limited`` and counted in ``commands_dropped``; ``stop`` and
+        ``disarm`` (:data:`SAFE_OPS`) are never limited.
+    """
+
+    max_commands: int = 32
+    max_time_s: float = 0.002
+    rate_hz: float = 50.0
+    burst: float = 25.0
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.max_commands, int) and self.max_commands >= 1):
+            raise ValueError(f"max_commands: {self.max_commands!r} must be an integer >= 1")
+        for k in ("max_time_s", "rate_hz", "burst"):
+            v = getattr(self, k)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"{k}: {v!r} must be a finite number > 0")
+
+
+class _TokenBuckets:
+    """One token bucket per client identity (the newest 1024 clients are remembered)."""
+
+    MAX_CLIENTS = 1024
+
+    def __init__(self, rate_hz: float, burst: float):
+        self.rate, self.burst = float(rate_hz), float(burst)
+        self._b: OrderedDict[bytes, tuple[float, float]] = OrderedDict()  # ident -> (tokens, t)
+
+    def take(self, ident: bytes, now: float) -> bool:
+        tokens, t = self._b.pop(ident, (self.burst, now))
+        tokens = min(self.burst, tokens + (now - t) * self.rate)
+        ok = tokens >= 1.0
+        self._b[ident] = (tokens - 1.0 if ok else tokens, now)
+        if len(self._b) > self.MAX_CLIENTS:
+            self._b.popitem(last=False)
+        return ok
 
 
 # --------------------------------------------------------------------------- keys
@@ -284,6 +346,27 @@ def decode_frame(msg: bytes) -> FramePacket:
         fix=h.get("fix"))
 
 
+# --------------------------------------------------------------------------- commands
+def parse_command(body: bytes) -> tuple[dict | None, str | None]:
+    """Parse one command message: ``(command, None)`` or ``(None, reason refused)``.
+
+    Never raises, for any byte string: a message over :data:`MAX_COMMAND_BYTES`, one that is
+    not UTF-8 JSON, one nested too deeply for the parser, and one that is not an object with a
+    string ``op`` each get a reason naming what was wrong.
+    """
+    if len(body) > MAX_COMMAND_BYTES:
+        return None, f"command is {len(body)} bytes; the limit is {MAX_COMMAND_BYTES}"
+    try:
+        cmd = json.loads(body)
+    except RecursionError:
+        return None, "command is nested too deeply"
+    except (ValueError, UnicodeDecodeError) as e:
+        return None, f"command is not JSON: {e}"
+    if not isinstance(cmd, dict) or not isinstance(cmd.get("op"), str):
+        return None, "command must be a JSON object with a string 'op'"
+    return cmd, None
+
+
 # --------------------------------------------------------------------------- server
 class _KeyCheck:
     """ZAP credentials callback: accept only the one client public key."""
@@ -315,8 +398,13 @@ class CoreServer:
         Non-loopback address without a key, or the ports are taken.
     """
 
-    def __init__(self, address: str = DEFAULT_ADDRESS, authkey: bytes | None = None):
+    def __init__(self, address: str = DEFAULT_ADDRESS, authkey: bytes | None = None,
+                 budget: CommandBudget | None = None,
+                 clock: Callable[[], float] = time.monotonic):
         self.address = parse_address(address)
+        self.budget = budget or CommandBudget()
+        self._clock = clock
+        self._buckets = _TokenBuckets(self.budget.rate_hz, self.budget.burst)
         if not self.address.is_loopback and not authkey:
             raise ChannelError(f"refusing to listen on {self.address.host} (not loopback) without "
                                "an authkey: pass --authkey-file")
@@ -331,6 +419,8 @@ class CoreServer:
             # per subscriber pipe keep only the newest message: a console that cannot keep
             # up gets the latest snapshot, never a backlog, and sends never block
             self._pub.setsockopt(zmq.CONFLATE, 1)
+            # a peer sending more than this in one message is disconnected by libzmq itself
+            self._router.setsockopt(zmq.MAXMSGSIZE, MAX_WIRE_BYTES)
             if authkey:
                 from zmq.auth.thread import ThreadAuthenticator
                 pub, sec = curve_keys(authkey, "server")
@@ -350,7 +440,16 @@ class CoreServer:
             raise ChannelError(f"cannot listen on {self.address}: {e}") from None
         self.telemetry_sent = 0
         self.frames_sent = 0
+        #: commands answered by the handler
         self.commands_handled = 0
+        #: commands refused unread: malformed, not an object with an 'op', or too large
+        self.commands_refused = 0
+        #: commands answered "rate limited" (their client was over its token bucket)
+        self.commands_dropped = 0
+        #: calls that stopped at the budget with commands still waiting
+        self.budget_exhausted = 0
+        #: longest wall time one serve_commands call took, s (reset by :meth:`stats`)
+        self._serve_max_s = 0.0
 
     def publish_telemetry(self, telemetry: dict) -> None:
         """Send a telemetry snapshot; never blocks (dropped if no console keeps up)."""
@@ -369,50 +468,81 @@ class CoreServer:
             pass
 
     def serve_commands(self, handler: Callable[[dict], dict], timeout_s: float = 0.0) -> int:
-        """Answer every command waiting (waiting up to ``timeout_s`` for the first).
+        """Answer waiting commands, within the tick's :class:`CommandBudget`.
 
-        ``handler(cmd) -> ack`` is the engine's command method. A message that is not a JSON
-        object with an ``op`` is answered with an error ack and never reaches the handler.
+        ``handler(cmd) -> ack`` is the engine's command method. At most
+        ``budget.max_commands`` messages are read, and none once ``budget.max_time_s`` of wall
+        time is spent; the rest wait for the next call. A message that is too large, not JSON,
+        nested too deeply, or not an object with a string ``op`` is answered with an error
+        ack and never reaches the handler; a client over its rate is answered
+        ``rate limited`` (except :data:`SAFE_OPS`). Nothing the handler raises escapes.
+
+        Parameters
+        ----------
+        timeout_s : float
+            Wait up to this long for the first message (0 = do not wait).
 
         Returns
         -------
         int
-            Number of commands answered.
+            Number of messages answered (handled, refused or rate limited).
         """
-        n = 0
         if timeout_s > 0 and not self._router.poll(int(timeout_s * 1000)):
             return 0
-        while True:
-            try:
-                parts = self._router.recv_multipart(zmq.NOBLOCK)
-            except zmq.Again:
-                return n
-            if len(parts) < 2:
-                continue
-            ident, body = parts[0], parts[-1]
-            ack = self._handle(body, handler)
-            try:
-                self._router.send_multipart([ident, b"", _dumps(ack)], zmq.NOBLOCK)
-            except zmq.Again:
-                pass
-            n += 1
-            self.commands_handled += 1
-
-    @staticmethod
-    def _handle(body: bytes, handler: Callable[[dict], dict]) -> dict:
+        b = self.budget
+        t0 = self._clock()
+        n = 0
         try:
-            cmd = json.loads(body)
-        except (ValueError, UnicodeDecodeError) as e:
-            return {"ok": False, "error": f"command is not JSON: {e}"}
-        if not isinstance(cmd, dict) or not isinstance(cmd.get("op"), str):
-            return {"ok": False, "error": "command must be a JSON object with a string 'op'"}
+            while n < b.max_commands:
+                if n and self._clock() - t0 >= b.max_time_s:
+                    break
+                try:
+                    parts = self._router.recv_multipart(zmq.NOBLOCK, copy=True)
+                except zmq.Again:
+                    return n
+                n += 1
+                if len(parts) < 2:
+                    self.commands_refused += 1
+                    continue
+                ident, body = parts[0], parts[-1]
+                ack = self._answer(ident, body, handler)
+                try:
+                    self._router.send_multipart([ident, b"", _dumps(ack)], zmq.NOBLOCK)
+                except (zmq.Again, zmq.ZMQError):
+                    pass  # the client is gone or not reading: its ack is dropped, never queued
+            if self._router.poll(0):
+                self.budget_exhausted += 1
+            return n
+        finally:
+            self._serve_max_s = max(self._serve_max_s, self._clock() - t0)
+
+    def _answer(self, ident: bytes, body: bytes, handler: Callable[[dict], dict]) -> dict:
+        """The ack for one message from client ``ident`` (counters updated)."""
+        cmd, error = parse_command(body)
+        if error is not None:
+            self.commands_refused += 1
+            return {"ok": False, "error": error}
         cid = cmd.pop("id", None)
+        if cmd["op"] not in SAFE_OPS and not self._buckets.take(ident, self._clock()):
+            self.commands_dropped += 1
+            return {"ok": False, "op": cmd["op"], "id": cid,
+                    "error": f"rate limited: more than {self.budget.rate_hz:g} commands/s "
+                             f"from this client; not applied"}
         try:
             ack = dict(handler(cmd))
         except Exception as e:  # the core must answer, whatever the engine raised
             ack = {"ok": False, "op": cmd.get("op"), "error": f"{type(e).__name__}: {e}"}
         ack["id"] = cid
+        self.commands_handled += 1
         return ack
+
+    def stats(self) -> dict:
+        """Command counters for telemetry (``serve_ms_max`` since the previous call)."""
+        out = {"handled": self.commands_handled, "refused": self.commands_refused,
+               "dropped": self.commands_dropped, "budget_exhausted": self.budget_exhausted,
+               "serve_ms_max": self._serve_max_s * 1e3}
+        self._serve_max_s = 0.0
+        return out
 
     def close(self) -> None:
         for name in ("_pub", "_router"):

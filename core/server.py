@@ -26,6 +26,7 @@ import argparse
 import math
 import os
 import queue
+import signal
 import socket
 import subprocess
 import sys
@@ -40,6 +41,8 @@ import numpy as np
 from core.defaults import apply_defaults, defaults_path, load_defaults  # noqa: F401 (re-exported)
 from core.channel import (DEFAULT_ADDRESS, ChannelError, CoreServer, encode_frame, parse_address,
                           read_authkey)
+from core.lifetime import (SHUTDOWN_SIGNALS, block_shutdown_signals, die_with_parent,
+                           wait_for_shutdown)
 
 TELEMETRY_HZ = 10.0
 
@@ -144,9 +147,23 @@ class CoreService:
         self._last_start = 0.0
 
     def handle(self, cmd: dict) -> dict:
-        """Engine command, with ``save_defaults`` defaulting to the core's defaults file."""
-        if cmd.get("op") == "save_defaults" and not cmd.get("path"):
-            self.defaults_file.parent.mkdir(parents=True, exist_ok=True)
+        """Engine command; ``save_defaults`` writes the core's own defaults file and nothing else.
+
+        A console cannot choose where the core writes: a ``path`` other than the configured
+        defaults file (``--defaults``, ``$SONARSERVO_DEFAULTS`` or the per-user default) is
+        refused, so no local process can make the core overwrite an arbitrary file.
+        """
+        if cmd.get("op") == "save_defaults":
+            path = cmd.get("path")
+            if path not in (None, "") and not _same_file(path, self.defaults_file):
+                return {"ok": False, "op": "save_defaults",
+                        "error": f"path: the core saves defaults only to {self.defaults_file}, "
+                                 f"not {path!r}"}
+            try:
+                self.defaults_file.parent.mkdir(parents=True, exist_ok=True)
+            except OSError as exc:
+                return {"ok": False, "op": "save_defaults",
+                        "error": f"path: cannot create {self.defaults_file.parent}: {exc}"}
             cmd = {**cmd, "path": str(self.defaults_file)}
         return self.engine.command(cmd)
 
@@ -176,6 +193,7 @@ class CoreService:
         thrust commands (``wall_period_*``, includes the tick's compute jitter) and between
         tick starts (``start_period_ms_p99``, the scheduler alone), over the last 500 ticks."""
         tel = self.engine.telemetry()
+        tel["commands"] = self.server.stats()
         if self.wall_period_ms:
             p = np.asarray(self.wall_period_ms)
             q = np.asarray(self.start_period_ms)
@@ -205,6 +223,16 @@ class CoreService:
         finally:
             self.publisher.stop.set()
             self.publisher.join(timeout=1.0)
+
+
+def _same_file(path: Any, target: Path) -> bool:
+    """True when ``path`` (from a command) names ``target``."""
+    if not isinstance(path, str):
+        return False
+    try:
+        return Path(path).expanduser().resolve() == Path(target).expanduser().resolve()
+    except (OSError, RuntimeError, ValueError):
+        return False
 
 
 def raise_priority(rt_priority: int) -> str:
@@ -268,7 +296,7 @@ def start_core_process(scenario: str = "paper-calm", link_file: str | None = Non
     address = address or f"tcp://127.0.0.1:{free_port_pair()}"
     argv = [sys.executable, "-m", "core.server"]
     argv += ["--link", str(link_file)] if link_file else [str(scenario)]
-    argv += ["--listen", address, "--speed", repr(float(speed)), "--exit-with-parent"]
+    argv += ["--listen", address, "--speed", repr(float(speed)), "--parent-pid", str(os.getpid())]
     if arm and not link_file:
         argv.append("--arm")
     if seed is not None:
@@ -309,25 +337,21 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--record", metavar="PATH",
                    help="write everything the engine sees and does as JSON lines (core/recorder.py; "
                         "`sonarservo export PATH OUT.mcap` opens it in Foxglove)")
-    p.add_argument("--exit-with-parent", action="store_true",
-                   help="stop when the process that started this core dies (embedded cores)")
+    p.add_argument("--parent-pid", type=int, metavar="PID",
+                   help="stop when process PID (the console that started this core) exits; "
+                        "checked from the start (embedded cores)")
     return p
-
-
-def _watch_parent(stop: threading.Event, interval_s: float = 0.5) -> None:
-    """Set ``stop`` once this process is re-parented (its parent died, e.g. a killed console)."""
-    ppid = os.getppid()
-
-    def run() -> None:
-        while not stop.wait(interval_s):
-            if os.getppid() != ppid:
-                print("sonarservo core: parent process gone, stopping", file=sys.stderr, flush=True)
-                stop.set()
-    threading.Thread(target=run, name="parent-watch", daemon=True).start()
 
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
+    # before anything else (and before any thread exists): die with the console, and make
+    # the shutdown signals pending flags that only the main thread collects
+    if args.parent_pid is not None and not die_with_parent(args.parent_pid):
+        print(f"sonarservo core: parent process {args.parent_pid} is gone; not starting",
+              file=sys.stderr)
+        return 2
+    block_shutdown_signals()
 
     def fail(msg: str) -> int:
         print(f"sonarservo core: {msg}", file=sys.stderr)
@@ -375,6 +399,17 @@ def main(argv: list[str] | None = None) -> int:
         if rec is not None:
             rec.close()
         return fail(str(e))
+    # nothing is armed or started if the console died or a stop was asked while we built
+    pending = signal.sigpending() & set(SHUTDOWN_SIGNALS)
+    if pending or (args.parent_pid is not None and os.getppid() != args.parent_pid):
+        why = (", ".join(sorted(signal.Signals(x).name for x in pending)) if pending
+               else f"parent process {args.parent_pid} gone")
+        link.close()
+        server.close()
+        if rec is not None:
+            rec.close()
+        print(f"sonarservo core: stopping before start ({why})", file=sys.stderr)
+        return 0 if pending else 2
     if args.arm:
         ack = engine.command({"op": "arm"})
         if not ack.get("ok"):
@@ -387,28 +422,50 @@ def main(argv: list[str] | None = None) -> int:
     # interval hands the GIL back to the loop thread within 0.5 ms of its deadline instead of
     # the default 5 ms, which otherwise shows as control-period jitter.
     sys.setswitchinterval(0.0005)
-    sched = raise_priority(args.rt_priority)
     stop = threading.Event()
-    import signal
-    for sig in (signal.SIGTERM, signal.SIGINT, signal.SIGHUP):
-        signal.signal(sig, lambda *_: stop.set())
-    if args.exit_with_parent:
-        _watch_parent(stop)
-    print(f"sonarservo core: {'simulator ' + (args.scenario or 'paper-calm') if is_sim else 'link ' + args.link}"
-          f" listening on {server.address}{' (CURVE)' if key else ''}; loop scheduling {sched}",
-          flush=True)
+    failure: list[BaseException] = []
+    sched: list[str] = []
+    started = threading.Event()
+
+    def loop() -> None:
+        sched.append(raise_priority(args.rt_priority))  # this thread (and the publisher it starts)
+        started.set()
+        try:
+            service.run(args.speed, stop, hold=args.hold)
+        except BaseException as e:  # reported by the main thread, which then makes the link safe
+            failure.append(e)
+        finally:
+            stop.set()
+
+    loop_thread = threading.Thread(target=loop, name="core-loop", daemon=True)
     try:
-        service.run(args.speed, stop, hold=args.hold)
+        loop_thread.start()
+        started.wait(5.0)
+        print(f"sonarservo core: {'simulator ' + (args.scenario or 'paper-calm') if is_sim else 'link ' + args.link}"
+              f" listening on {server.address}{' (CURVE)' if key else ''}; loop scheduling "
+              f"{sched[0] if sched else 'unknown'}", flush=True)
+        why = wait_for_shutdown(loop_thread, args.parent_pid)
+        print(f"sonarservo core: stopping ({why})", file=sys.stderr, flush=True)
+        stop.set()
+        loop_thread.join(timeout=2.0)
     finally:
+        stop.set()
         try:
             link.send_tau(np.zeros(4))
+        except Exception:
+            pass
+        try:
             link.disarm()
         except Exception:
             pass
-        link.close()
+        link.close()  # a hardware link stops its MAVLink heartbeat here
         server.close()
         if rec is not None:
             rec.close()
+    if failure:
+        e = failure[0]
+        print(f"sonarservo core: control loop failed: {type(e).__name__}: {e}", file=sys.stderr)
+        return 1
     return 0
 
 
