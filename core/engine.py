@@ -325,7 +325,7 @@ class Engine:
             fix = self.detector.detect(fr, pred)
         except ValueError as exc:  # malformed frame (shape, dtype, bearings): reject, go on
             self.fixes_rejected += 1
-            self._alert("warn", f"sonar frame at {fr.t:.2f} s rejected: {exc}")
+            self._alert("warning", f"sonar frame at {fr.t:.2f} s rejected: {exc}")
             return
         applied = self.fusion.on_fix(fix) if fix.accepted else False
         self.last_fix = fix

@@ -12,7 +12,7 @@ clockwise (seen from above) positive.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -159,14 +159,3 @@ class LinkHealth:
     stale: bool = False
     connected: bool = True
     detail: str = ""
-
-
-@dataclass(frozen=True, slots=True)
-class ThrustCommand:
-    """Generalised force command in the actuated DOFs, body frame at CO.
-
-    tau : ndarray shape (4,): X, Y, Z (N) and N (N m).
-    """
-
-    t: float
-    tau: np.ndarray = field(default_factory=lambda: np.zeros(4))

@@ -189,16 +189,21 @@ class Simulator:
     # ------------------------------------------------------------------ construction helpers
     def _make_part(self, cfg: Any, module: str, config: str, part: str, stream: str):
         """``sim.<module>.<part>(cfg, rng)`` seeded from random stream ``stream``; None when
-        ``cfg`` is False, or when the module cannot be imported and ``cfg`` is None (the
-        default); a dict ``cfg`` is read by ``<config>.from_dict``."""
+        ``cfg`` is False; a dict ``cfg`` is read by ``<config>.from_dict``.
+
+        Raises
+        ------
+        ImportError
+            When ``sim.<module>`` cannot be imported (never a simulator silently built
+            without its sonar or sensors): names the part and how to build without it.
+        """
         if cfg is False:
             return None
         try:
             mod = importlib.import_module(f"sim.{module}")
-        except ImportError:
-            if cfg is not None:
-                raise
-            return None
+        except ImportError as e:
+            raise ImportError(f"simulator: cannot build its {module}: sim.{module} failed to import "
+                              f"({e}); pass {module}_config=False for a simulator without one") from e
         if isinstance(cfg, dict):
             cfg = getattr(mod, config).from_dict(cfg)
         return getattr(mod, part)(cfg, self._rngs[stream])

@@ -330,3 +330,14 @@ def test_simulator_construction_rejects_bad_input_by_name(kw, word):
         Simulator(**args)
     with pytest.raises(ValueError, match="Simulator"):
         SimLink("not a simulator")
+
+
+def test_simulator_whose_sonar_cannot_be_imported_raises_instead_of_building_without_one(monkeypatch):
+    import sys
+    monkeypatch.setitem(sys.modules, "sim.sonar", None)  # import sim.sonar -> ImportError
+    with pytest.raises(ImportError, match=r"cannot build its sonar: sim.sonar failed to import .*"
+                                          r"pass sonar_config=False"):
+        Simulator(DEFAULT_PARAMS, WALL_WORLD, ETA0, np.zeros(6), 1, sensors_config=False)
+    s = Simulator(DEFAULT_PARAMS, WALL_WORLD, ETA0, np.zeros(6), 1, sensors_config=False,
+                  sonar_config=False)  # asked for no sonar: still fine
+    assert s.sonar is None
