@@ -12,7 +12,7 @@ Measures, in one process, interleaved so that machine load hits both alike:
 Reports medians of ``--repeats`` runs, wall time and CPU time of this process, the real-time
 factor (simulated seconds / elapsed seconds) and the ratio of the run to the baseline. A
 warm-up run first pays numba's JIT compilation (not counted). With ``--seeds N`` it also
-runs paper-calm and paper-waves over seeds 1..N and prints the metrics table in the README.
+runs paper-calm and paper-waves over seeds 1..N and prints the metrics table in docs/PERFORMANCE.md.
 
 Timings on a shared machine are noisy: compare medians and ratios, not single figures; the
 CPU-time figures are less sensitive to other processes than the wall-time ones.

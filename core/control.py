@@ -114,7 +114,7 @@ PAPER_GAINS_PRINTED = {"kx": 0.7, "kz": 0.5, "kpsi": 0.35, "ku": 0.5, "kv": 0.2,
 class Gains:
     """Control gains of eqs. 7 and 8, SI.
 
-    Defaults (README "Headless runs and scenarios"): the kinematic gains are the paper's
+    Defaults (docs/SCENARIOS.md, "Why these default gains"): the kinematic gains are the paper's
     (1/s, unambiguous). The paper prints ku 0.5, kv 0.2, kw 0.5, kr 0.5 without units; read
     in SI (N s/m) they are ~1 % of this vehicle's own damping (Yv = 15 N s/m), so eq. 8
     degenerates to pure feed-forward and a 20 % model error passes 1:1 into the sway-velocity
@@ -138,7 +138,7 @@ class Gains:
         Integral action on the along-wall speed error, N/m, in [0, 50]; 0 = off.
         Not in the paper (its eq. 8 has none): without it a buoyancy or thrust bias, or a
         damping mismatch, leaves a steady error (0.6 N of buoyancy breaks the 3 cm depth
-        bound; README "Robustness sweeps"). Defaults: integral times of about 8-10 s against
+        bound; docs/SCENARIOS.md "Robustness sweeps"). Defaults: integral times of about 8-10 s against
         the loops' stiffness (depth ~23 N/m: ki_z 3; distance ~22 N/m: ki_x 2) and a critically
         damped along-wall loop (ki_y = (kv + Yv)^2 / (4 m_y) ~ 2 N/m). See :class:`WallFollower`.
     """

@@ -15,7 +15,7 @@ polled and reports no health)::
 Angles at this edge are degrees (``_deg``), everything else SI. Relative paths
 (``signing_key_file``, the GLF ``path``) are taken from the link file's folder. Errors name
 the file, the table and the key: ``link.toml: [dvl] baud: expected an integer, got 'fast'``.
-See README "Hardware link file" for a complete example.
+See docs/HARDWARE.md "Hardware link file" for a complete example.
 """
 from __future__ import annotations
 

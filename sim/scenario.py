@@ -11,7 +11,7 @@ tables or keys, and bad values, raise :class:`ScenarioError` naming the file, ta
             psi_d_deg = 0.0      # deg, wall-relative yaw
             z_d = 0.75           # m, depth of CO
             ydot_d = 0.025       # m/s along the wall
-[gains]     kx = 0.7  kz = 0.5  kpsi = 0.35  ku = 20  kv = 10  kw = 20  kr = 4   # SI (README)
+[gains]     kx = 0.7  kz = 0.5  kpsi = 0.35  ku = 20  kv = 10  kw = 20  kr = 4   # SI (docs/SCENARIOS.md)
             ki_x = 2  ki_y = 2  ki_z = 3   # integral action (not in the paper; 0 = off)
 [initial]   x = 4.0              # m, sonar-to-wall distance at t = 0
             psi_deg = 25.0       # deg, wall-relative yaw at t = 0
@@ -70,13 +70,13 @@ kx = 0.7
 kz = 0.5
 kpsi = 0.35
 # the paper's 0.5, 0.2, 0.5, 0.5 read as normalised thrust (x tau_max 40, 20, 40, 8),
-# kv then raised from 4 to 10 N s/m for margin against the 20 % model error (README)
+# kv then raised from 4 to 10 N s/m for margin against the 20 % model error (docs/SCENARIOS.md)
 ku = 20.0
 kv = 10.0
 kw = 20.0
 kr = 4.0
 # integral action, not in the paper (0 turns it off): buoyancy, thrust and damping errors
-# would otherwise leave steady depth and along-wall speed errors (README "Robustness sweeps")
+# would otherwise leave steady depth and along-wall speed errors (docs/SCENARIOS.md "Robustness sweeps")
 ki_x = 2.0
 ki_y = 2.0
 ki_z = 3.0

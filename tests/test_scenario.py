@@ -12,7 +12,7 @@ from sim.scenario import ScenarioError, initial_pose, load_scenario, parse_scena
 def test_builtin_paper_calm_has_the_papers_figures():
     sc = load_scenario("paper-calm")
     assert (sc.setpoint.x_d, sc.setpoint.psi_d, sc.setpoint.z_d, sc.setpoint.ydot_d) == (2.5, 0.0, 0.75, 0.025)
-    # kinematic gains as printed; dynamic gains = printed x tau_max, kv raised 4 -> 10 (README)
+    # kinematic gains as printed; dynamic gains = printed x tau_max, kv raised 4 -> 10 (docs/SCENARIOS.md)
     assert sc.gains.as_dict() == {"kx": 0.7, "kz": 0.5, "kpsi": 0.35, "ku": 20.0, "kv": 10.0, "kw": 20.0, "kr": 4.0,
                                   "ki_x": 2.0, "ki_y": 2.0, "ki_z": 3.0}  # integral action: ours
     assert (sc.x0, sc.psi0_deg, sc.z0, sc.model_error) == (4.0, 25.0, 0.2, 0.2)

@@ -9,7 +9,7 @@ import math
 import numpy as np
 from numba import njit
 
-# Hough accumulator resolution (documented in the README): a coarse pass over psi in
+# Hough accumulator resolution (documented in docs/DETECTION.md): a coarse pass over psi in
 # [-HOUGH_PSI_MAX, +HOUGH_PSI_MAX] then a fine pass around the coarse peak.
 HOUGH_PSI_MAX_DEG = 85.0
 HOUGH_COARSE_DEG, HOUGH_COARSE_M = 2.0, 0.10
