@@ -35,15 +35,14 @@ Setpoint steps therefore produce no derivative impulse.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, fields, replace
 from typing import Any, Mapping
 
 import numpy as np
-from numba import njit
 
-from core.fossen import J1, coriolis_matrix, damping_matrix, restoring_forces, rigid_body_mass
+from core.fossen import (SONAR_LEVER_ARM, J1, coriolis_matrix, damping_matrix, restoring_forces,
+                         rigid_body_mass, skew, wrap)
 
-LEVER_ARM_DEFAULT = (0.35, 0.0, 0.0)
 ACTUATED = (0, 1, 2, 5)  # rows/DOFs u, v, w, r of the 6-DOF model
 
 # --------------------------------------------------------------------------------------------
@@ -230,15 +229,6 @@ class Setpoint:
 
 
 # --------------------------------------------------------------------------------------------
-# kinematics (J1, eq. 2, and the model blocks of eq. 8 are core.fossen's)
-
-
-def wrap(a: float) -> float:
-    """Wrap an angle to [-pi, pi), rad."""
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
-
-
-# --------------------------------------------------------------------------------------------
 # nominal model
 
 NOMINAL_KEYS = ("rho", "g", "m", "Ix", "Iy", "Iz", "r_bg", "r_bb", "buoy_excess_N",
@@ -294,16 +284,6 @@ class NominalModel:
     r_b: np.ndarray
     tau_max: np.ndarray
     params: dict
-    packed: np.ndarray = field(init=False, repr=False)
-
-    def __post_init__(self) -> None:
-        r = list(ACTUATED)
-        Ms = 0.5 * (self.M + self.M.T)
-        # flat float vector for the compiled eq. 8: M actuated rows/cols (16), symmetrised M
-        # rows 0, 1 (12), Dl, Dq actuated (8), W, B, r_g, r_b (8), tau_max (4)
-        object.__setattr__(self, "packed", np.concatenate([
-            self.M[np.ix_(r, r)].ravel(), Ms[0], Ms[1], self.Dl[r], self.Dq[r],
-            [self.W, self.B], self.r_g, self.r_b, self.tau_max]).astype(float))
 
     @staticmethod
     def from_params(params: Mapping[str, Any] | None = None) -> "NominalModel":
@@ -380,131 +360,12 @@ class NominalModel:
 # the laws
 
 
-@njit(cache=True)
-def _eq7(e_x, e_z, e_psi, phi, theta, psi, ydot_d, kx, kz, kpsi):
-    """Paper eq. 7, compiled: ``[u_d, v_d, w_d] = J1^T [-k_x e_x, ydot_d, -k_z e_z]``,
-    ``r_d = -2 k_psi (c theta / c phi) e_psi``. Returns (u_d, v_d, w_d, r_d)."""
-    cf, sf, ct, st = math.cos(phi), math.sin(phi), math.cos(theta), math.sin(theta)
-    cp, sp = math.cos(psi), math.sin(psi)
-    a, b, c = -kx * e_x, ydot_d, -kz * e_z
-    # J1^T [a, b, c] with J1 of eq. 2 (a rotation: J1^-1 = J1^T)
-    ud = cp * ct * a + sp * ct * b - st * c
-    vd = (cp * st * sf - sp * cf) * a + (sf * st * sp + cp * cf) * b + ct * sf * c
-    wd = (cp * cf * st + sp * sf) * a + (st * sp * cf - cp * sf) * b + ct * cf * c
-    rd = -2.0 * kpsi * (ct / cf) * e_psi
-    return ud, vd, wd, rd
-
-
-@njit(cache=True)
-def _eq7_rates(e_x, e_z, phi, theta, psi, ydot_d, us, vs, ws, r, kx, kz, kpsi):
-    """Time derivative of eq. 7 along the estimated motion, compiled (see
-    :func:`kinematic_control_rates`). Returns (u_d_dot, v_d_dot, w_d_dot, r_d_dot)."""
-    cf, sf, ct, st = math.cos(phi), math.sin(phi), math.cos(theta), math.sin(theta)
-    cp, sp = math.cos(psi), math.sin(psi)
-    J00, J01, J02 = cp * ct, cp * st * sf - sp * cf, cp * cf * st + sp * sf
-    J10, J11 = sp * ct, sf * st * sp + cp * cf
-    J20, J21, J22 = -st, ct * sf, ct * cf
-    a, b, c = -kx * e_x, ydot_d, -kz * e_z
-    ud = J00 * a + J10 * b + J20 * c
-    vd = J01 * a + J11 * b + J21 * c
-    # [X_I_dot, ., z_dot] = J1 v_sonar, then J1^T [-k_x X_I_dot, 0, -k_z z_dot]
-    a2 = -kx * (J00 * us + J01 * vs + J02 * ws)
-    c2 = -kz * (J20 * us + J21 * vs + J22 * ws)
-    # -omega x v1_d with omega = (0, 0, r): (r v_d, -r u_d, 0)
-    return (J00 * a2 + J20 * c2 + r * vd, J01 * a2 + J21 * c2 - r * ud,
-            J02 * a2 + J22 * c2, -2.0 * kpsi * r)
-
-
-@njit(cache=True)
-def _eq8(ud, vd, wd, rd, udd, vdd, wdd, rdd, n0, n1, n2, n3, n4, n5, phi, theta, psi,
-         e_x, e_z, e_psi, mp, ku, kv, kw, kr, lx):
-    """Paper eq. 8, compiled (see :func:`dynamic_control`); ``mp`` is
-    :attr:`NominalModel.packed`. Returns (X, Y, Z, N) before saturation."""
-    cf, sf, ct, st = math.cos(phi), math.sin(phi), math.cos(theta), math.sin(theta)
-    cp, sp = math.cos(psi), math.sin(psi)
-    # a = M11 v1 + M12 v2: rows 0 and 1 of the symmetrised M (mp[16:22], mp[22:28]) times nu
-    a0 = mp[16] * n0 + mp[17] * n1 + mp[18] * n2 + mp[19] * n3 + mp[20] * n4 + mp[21] * n5
-    a1 = mp[22] * n0 + mp[23] * n1 + mp[24] * n2 + mp[25] * n3 + mp[26] * n4 + mp[27] * n5
-    # C(nu) nu_d on the actuated rows (nu_d = (ud, vd, wd, 0, 0, rd)):
-    #   u, v, w: -S(a) (0, 0, rd) = (-a1 rd, a0 rd, 0); r: a1 ud - a0 vd
-    C0, C1, C2, C3 = -a1 * rd, a0 * rd, 0.0, a1 * ud - a0 * vd
-    W, B = mp[36], mp[37]
-    xg, yg, xb, yb = mp[38], mp[39], mp[41], mp[42]
-    G0 = (W - B) * st
-    G1 = -(W - B) * ct * sf
-    G2 = -(W - B) * ct * cf
-    G3 = -(xg * W - xb * B) * ct * sf - (yg * W - yb * B) * st
-    # J1^T [e_x, 0, e_z]: the position-error force at the sonar, plus its moment l F_y at CO
-    Fx = cp * ct * e_x - st * e_z
-    Fy = (cp * st * sf - sp * cf) * e_x + ct * sf * e_z
-    Fz = (cp * cf * st + sp * sf) * e_x + ct * cf * e_z
-    P3 = (cf / ct) * e_psi + lx * Fy
-    m = mp
-    X = (m[0] * udd + m[1] * vdd + m[2] * wdd + m[3] * rdd + C0
-         + (mp[28] + mp[32] * abs(n0)) * ud + G0 - ku * (n0 - ud) - Fx)
-    Y = (m[4] * udd + m[5] * vdd + m[6] * wdd + m[7] * rdd + C1
-         + (mp[29] + mp[33] * abs(n1)) * vd + G1 - kv * (n1 - vd) - Fy)
-    Z = (m[8] * udd + m[9] * vdd + m[10] * wdd + m[11] * rdd + C2
-         + (mp[30] + mp[34] * abs(n2)) * wd + G2 - kw * (n2 - wd) - Fz)
-    N = (m[12] * udd + m[13] * vdd + m[14] * wdd + m[15] * rdd + C3
-         + (mp[31] + mp[35] * abs(n5)) * rd + G3 - kr * (n5 - rd) - P3)
-    return X, Y, Z, N
-
-
-@njit(cache=True)
-def _follow(x, psi, z, phi, theta, u, v, w, r, p, mp, fi, out):
-    """One WallFollower tick, compiled: eq. 7, its derivative, the CO transfer, eq. 8, the
-    integral force and saturation. ``p`` = (x_d, psi_d, z_d, ydot_d, kx, kz, kpsi, ku, kv, kw,
-    kr, l); ``fi`` (3,) the integral force in {I}, N, applied at CO as ``- J1^T fi`` (the
-    bias it cancels, buoyancy, thrust or damping error, acts there); writes ``out`` (24,):
-    tau (4), tau_raw (4), saturated (4, 0/1), nu_d (4), nu_d_dot (4), e_x (distance,
-    operator sign), e_psi, e_z, e_ydot."""
-    x_d, psi_d, z_d, ydot_d = p[0], p[1], p[2], p[3]
-    kx, kz, kpsi, lx = p[4], p[5], p[6], p[11]
-    e_x = -(x - x_d)                      # {I} coordinate error (X_I = -x)
-    e_z = z - z_d
-    e_psi = (psi - psi_d + math.pi) % (2.0 * math.pi) - math.pi
-    uds, vds, wds, rd = _eq7(e_x, e_z, e_psi, phi, theta, psi, ydot_d, kx, kz, kpsi)
-    vs = v + lx * r                       # sonar-point sway (q dropped)
-    udd, vdds, wdd, rdd = _eq7_rates(e_x, e_z, phi, theta, psi, ydot_d, u, vs, w, r, kx, kz, kpsi)
-    vd, vdd = vds - lx * rd, vdds - lx * rdd   # to CO: v_d,CO = v_d,s - l r_d
-    t0, t1, t2, t3 = _eq8(uds, vd, wds, rd, udd, vdd, wdd, rdd, u, v, w, 0.0, 0.0, r,
-                          phi, theta, psi, e_x, e_z, e_psi, mp, p[7], p[8], p[9], p[10], lx)
-    if fi[0] != 0.0 or fi[1] != 0.0 or fi[2] != 0.0:
-        cf, sf, ct, st = math.cos(phi), math.sin(phi), math.cos(theta), math.sin(theta)
-        cp, sp = math.cos(psi), math.sin(psi)
-        # J1^T fi (J1 of eq. 2)
-        gx = cp * ct * fi[0] + sp * ct * fi[1] - st * fi[2]
-        gy = (cp * st * sf - sp * cf) * fi[0] + (sf * st * sp + cp * cf) * fi[1] + ct * sf * fi[2]
-        gz = (cp * cf * st + sp * sf) * fi[0] + (st * sp * cf - cp * sf) * fi[1] + ct * cf * fi[2]
-        t0, t1, t2 = t0 - gx, t1 - gy, t2 - gz  # at CO: a bias to cancel has no moment
-    raw = (t0, t1, t2, t3)
-    for i in range(4):
-        tm = mp[44 + i]
-        t = raw[i]
-        out[4 + i] = t
-        if t > tm:
-            out[i], out[8 + i] = tm, 1.0
-        elif t < -tm:
-            out[i], out[8 + i] = -tm, 1.0
-        else:
-            out[i], out[8 + i] = t, 0.0
-    out[12], out[13], out[14], out[15] = uds, vd, wds, rd
-    out[16], out[17], out[18], out[19] = udd, vdd, wdd, rdd
-    cf, sf, ct, st = math.cos(phi), math.sin(phi), math.cos(theta), math.sin(theta)
-    cp, sp = math.cos(psi), math.sin(psi)
-    ydot = sp * ct * u + (sf * st * sp + cp * cf) * vs + (st * sp * cf - cp * sf) * w
-    out[20], out[21], out[22], out[23] = x - x_d, e_psi, e_z, ydot - ydot_d
-
-
 def kinematic_control(e_x: float, e_z: float, e_psi: float, phi: float, theta: float, psi: float,
-                      ydot_d: float, gains: Gains, J: tuple | None = None
-                      ) -> tuple[tuple[float, float, float], float]:
-    """Desired velocities of the sonar point, paper eq. 7 (computed by the compiled
-    :func:`_eq7`, which the per-tick path calls directly).
+                      ydot_d: float, gains: Gains) -> tuple[np.ndarray, float]:
+    """Desired velocities of the sonar point, paper eq. 7.
 
-    ``[u_d, v_d, w_d]^T = J1^-1(eta2) [-k_x e_x, ydot_d, -k_z e_z]^T``,
-    ``r_d = -2 k_psi (c theta / c phi) e_psi``.
+    ``[u_d, v_d, w_d]^T = J1^-1(eta2) [-k_x e_x, ydot_d, -k_z e_z]^T`` (J1 of eq. 2 is a
+    rotation, so ``J1^-1 = J1^T``), ``r_d = -2 k_psi (c theta / c phi) e_psi``.
 
     Parameters
     ----------
@@ -517,73 +378,79 @@ def kinematic_control(e_x: float, e_z: float, e_psi: float, phi: float, theta: f
     ydot_d : float
         Desired along-wall velocity, m/s.
     gains : Gains
-    J : ignored (kept for callers that pass a precomputed J1).
 
     Returns
     -------
-    v1_d : tuple of 3 floats
+    v1_d : ndarray, shape (3,)
         u_d, v_d, w_d of the sonar point in {B}, m/s.
     r_d : float
         Desired yaw rate, rad/s.
     """
-    ud, vd, wd, rd = _eq7(float(e_x), float(e_z), float(e_psi), float(phi), float(theta),
-                          float(psi), float(ydot_d), gains.kx, gains.kz, gains.kpsi)
-    return (ud, vd, wd), rd
+    v1_d = J1(phi, theta, psi).T @ np.array([-gains.kx * e_x, ydot_d, -gains.kz * e_z])
+    r_d = -2.0 * gains.kpsi * (math.cos(theta) / math.cos(phi)) * e_psi
+    return v1_d, r_d
 
 
-def kinematic_control_rates(e_x: float, e_z: float, phi: float, theta: float, psi: float,
-                            ydot_d: float, v1_sonar, r: float,
-                            gains: Gains, J: tuple | None = None
-                            ) -> tuple[tuple[float, float, float], float]:
-    """Time derivative of eq. 7 along the estimated motion (analytic, no differencing;
-    computed by the compiled :func:`_eq7_rates`).
+def kinematic_control_rates(v1_d: np.ndarray, phi: float, theta: float, psi: float,
+                            v1_sonar: np.ndarray, r: float, gains: Gains
+                            ) -> tuple[np.ndarray, float]:
+    """Time derivative of eq. 7 along the estimated motion (analytic, no differencing).
 
     ``d/dt v1_d = -S(omega) v1_d + J1^T [-k_x X_I_dot, 0, -k_z z_dot]`` with
-    ``[X_I_dot, ., z_dot] = J1 v1_sonar``, ``omega = (0, 0, r)``;
-    ``r_d_dot = -2 k_psi r`` (``psi_dot = (c phi / c theta) r`` with q neglected).
+    ``[X_I_dot, Y_I_dot, z_dot] = J1 v1_sonar`` and ``omega = (0, 0, r)`` (q neglected);
+    ``r_d_dot = -2 k_psi r`` (``psi_dot = (c phi / c theta) r``, the slow ``c theta / c phi``
+    factor held).
 
     Parameters
     ----------
-    e_x, e_z : float
-        {I} position and depth errors, m (as in :func:`kinematic_control`).
+    v1_d : ndarray, shape (3,)
+        Eq. 7's desired velocity of the sonar point (:func:`kinematic_control`), m/s.
     phi, theta, psi : float
         rad.
-    ydot_d : float
-        m/s.
-    v1_sonar : sequence of 3 floats
+    v1_sonar : ndarray, shape (3,)
         Estimated body velocity of the sonar point, m/s.
     r : float
         Estimated yaw rate, rad/s.
     gains : Gains
-    J : ignored.
 
     Returns
     -------
-    v1_d_dot : tuple of 3 floats
+    v1_d_dot : ndarray, shape (3,)
         m/s^2.
     r_d_dot : float
         rad/s^2.
     """
-    us, vs, ws = (float(a) for a in v1_sonar)
-    a, b, c, rdd = _eq7_rates(float(e_x), float(e_z), float(phi), float(theta), float(psi),
-                              float(ydot_d), us, vs, ws, float(r), gains.kx, gains.kz, gains.kpsi)
-    return (a, b, c), rdd
+    J = J1(phi, theta, psi)
+    eta1_dot = J @ v1_sonar   # the sonar point's {I} velocity [X_I_dot, Y_I_dot, z_dot]
+    w_dot = np.array([-gains.kx * eta1_dot[0], 0.0, -gains.kz * eta1_dot[2]])
+    v1_d_dot = -skew(np.array([0.0, 0.0, r])) @ v1_d + J.T @ w_dot
+    return v1_d_dot, -2.0 * gains.kpsi * r
+
+
+def sonar_to_co(v1_s: np.ndarray, r: float, lever_x: float) -> np.ndarray:
+    """A desired motion of the sonar point as (u, v, w, r) of CO: ``v_CO = v_s - l r``.
+
+    Rigid-body transfer ``v_s = v_CO + omega x r_s`` with ``omega = (0, 0, r)`` and
+    ``r_s = (l, 0, 0)`` (module docstring); the same for the derivatives.
+
+    Returns
+    -------
+    ndarray, shape (4,)
+        m/s and rad/s (or m/s^2 and rad/s^2).
+    """
+    return np.array([v1_s[0], v1_s[1] - lever_x * r, v1_s[2], r])
 
 
 def dynamic_control(nu_d, nu_d_dot, nu, phi: float, theta: float, psi: float,
                     e_x: float, e_z: float, e_psi: float, model: "NominalModel", gains: Gains,
-                    lever_arm: tuple[float, float, float] = LEVER_ARM_DEFAULT,
-                    J: tuple | None = None) -> np.ndarray:
-    """Model-based force/torque law, paper eq. 8 (before saturation), at CO (computed by the
-    compiled :func:`_eq8`).
+                    lever_arm: tuple[float, float, float] = SONAR_LEVER_ARM) -> np.ndarray:
+    """Model-based force/torque law, paper eq. 8 (before saturation), at CO.
 
     ``[X, Y, Z, N] = M_bar nu_d_dot + (C_bar(nu) + D_bar(nu)) nu_d + G_bar(eta)
     - [k_u e_u, k_v e_v, k_w e_w, k_r e_r] - [J1^T [e_x, 0, e_z]; (c phi / c theta) e_psi]``
     where the bars are the u, v, w, r rows of the nominal model and ``nu_d``, ``nu_d_dot``
     have zero roll/pitch entries. The position-error force acts at the sonar point; moved to
-    CO it adds ``l F_y`` to N (module docstring). Written out in scalars; equal to the matrix
-    form with :meth:`NominalModel.C`, :meth:`NominalModel.D`, :meth:`NominalModel.G`
-    (:func:`dynamic_control_matrix`, tested).
+    CO it adds ``l F_y`` to N (module docstring).
 
     Parameters
     ----------
@@ -597,40 +464,37 @@ def dynamic_control(nu_d, nu_d_dot, nu, phi: float, theta: float, psi: float,
         {I} errors as in :func:`kinematic_control`.
     model : NominalModel
     gains : Gains
-    lever_arm : (3,) sonar position from CO, m.
-    J : ignored.
+    lever_arm : (3,) sonar position from CO, m (only the x component enters).
 
     Returns
     -------
     tau : ndarray, shape (4,)
         X, Y, Z (N), N (N m), unsaturated.
     """
-    ud, vd, wd, rd = (float(a) for a in nu_d)
-    udd, vdd, wdd, rdd = (float(a) for a in nu_d_dot)
-    n = [float(a) for a in nu]
-    return np.array(_eq8(ud, vd, wd, rd, udd, vdd, wdd, rdd, n[0], n[1], n[2], n[3], n[4], n[5],
-                         float(phi), float(theta), float(psi), float(e_x), float(e_z),
-                         float(e_psi), model.packed, gains.ku, gains.kv, gains.kw, gains.kr,
-                         float(lever_arm[0])))
-
-
-def dynamic_control_matrix(nu_d, nu_d_dot, nu, phi: float, theta: float, psi: float,
-                           e_x: float, e_z: float, e_psi: float, model: "NominalModel",
-                           gains: Gains,
-                           lever_arm: tuple[float, float, float] = LEVER_ARM_DEFAULT) -> np.ndarray:
-    """Eq. 8 in plain matrix form (reference for :func:`dynamic_control`; same arguments)."""
     nu = np.asarray(nu, dtype=float)
     rows = list(ACTUATED)
-    nd6 = np.zeros(6)
-    nd6[rows] = nu_d
-    ndd6 = np.zeros(6)
-    ndd6[rows] = nu_d_dot
-    ff = (model.M @ ndd6)[rows] + ((model.C(nu) + model.D(nu)) @ nd6)[rows] + model.G(phi, theta)[rows]
-    e_nu = nu[rows] - np.asarray(nu_d, dtype=float)
+    nu_d6, nu_d_dot6 = np.zeros(6), np.zeros(6)
+    nu_d6[rows], nu_d_dot6[rows] = nu_d, nu_d_dot
+    feed_forward = (model.M @ nu_d_dot6 + (model.C(nu) + model.D(nu)) @ nu_d6
+                    + model.G(phi, theta))[rows]
+    e_nu = nu[rows] - nu_d6[rows]
     k = np.array([gains.ku, gains.kv, gains.kw, gains.kr])
-    F = J1(phi, theta, psi).T @ np.array([e_x, 0.0, e_z])
-    pos = np.array([F[0], F[1], F[2], (math.cos(phi) / math.cos(theta)) * e_psi + lever_arm[0] * F[1]])
-    return ff - k * e_nu - pos
+    F = J1(phi, theta, psi).T @ np.array([e_x, 0.0, e_z])   # at the sonar point
+    position = np.array([F[0], F[1], F[2],
+                         (math.cos(phi) / math.cos(theta)) * e_psi + lever_arm[0] * F[1]])
+    return feed_forward - k * e_nu - position
+
+
+def integral_force_at_co(f_I: np.ndarray, phi: float, theta: float, psi: float) -> np.ndarray:
+    """The integral action's {I} force ``f_I`` (N, at CO) as body X, Y, Z and N: ``J1^T f_I``
+    and no moment (the bias it cancels, buoyancy, thrust or damping error, acts at CO).
+
+    Returns
+    -------
+    ndarray, shape (4,)
+        N, N m.
+    """
+    return np.append(J1(phi, theta, psi).T @ f_I, 0.0)
 
 
 def saturate(tau: np.ndarray, tau_max: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -677,7 +541,7 @@ class ControlOutput:
 
 
 class WallFollower:
-    """Eq. 7 then eq. 8 then saturation, once per control tick (compiled path :func:`_follow`).
+    """Eq. 7, its derivative, eq. 8, the integral action and saturation, once per control tick.
 
     Parameters
     ----------
@@ -687,7 +551,7 @@ class WallFollower:
     lever_arm : (3,) sonar position from CO, m (only the x component is used).
 
     ``setpoint``, ``gains`` and ``model`` may be reassigned at any time (the engine does so on
-    operator commands); the packed parameter vector follows.
+    operator commands); the next :meth:`step` uses them.
 
     Integral action (gains ``ki_x``, ``ki_y``, ``ki_z``, on in the default :class:`Gains`;
     0 turns each off): the integrals of the distance error ``e_x`` ({I} sign, m s), of the
@@ -705,21 +569,14 @@ class WallFollower:
 
     def __init__(self, model: NominalModel, gains: Gains | None = None,
                  setpoint: Setpoint | None = None,
-                 lever_arm: tuple[float, float, float] = LEVER_ARM_DEFAULT) -> None:
+                 lever_arm: tuple[float, float, float] = SONAR_LEVER_ARM) -> None:
         self.lever_arm = tuple(float(a) for a in lever_arm)
         self._model = model
         self._gains = gains or Gains()
         self._setpoint = setpoint or Setpoint()
-        self._out = np.zeros(24)
         self._I = [0.0, 0.0, 0.0]   # integrals of e_x (m s), e_ydot (m), e_z (m s)
         self._fi = np.zeros(3)      # ki * I, N: the force added is -J1^T of it, at CO
         self._sat = [False, False, False]
-        self._pack()
-
-    def _pack(self) -> None:
-        sp, g = self._setpoint, self._gains
-        self._p = np.array([sp.x_d, sp.psi_d, sp.z_d, sp.ydot_d, g.kx, g.kz, g.kpsi, g.ku, g.kv,
-                            g.kw, g.kr, self.lever_arm[0]], dtype=float)
 
     @property
     def setpoint(self) -> Setpoint:
@@ -730,7 +587,6 @@ class WallFollower:
         if not isinstance(sp, Setpoint):
             raise ValueError(f"setpoint: expected a Setpoint, got {type(sp).__name__}")
         self._setpoint = sp
-        self._pack()
 
     @property
     def gains(self) -> Gains:
@@ -741,7 +597,6 @@ class WallFollower:
         if not isinstance(g, Gains):
             raise ValueError(f"gains: expected a Gains, got {type(g).__name__}")
         self._gains = g
-        self._pack()
 
     @property
     def model(self) -> NominalModel:
@@ -807,13 +662,23 @@ class WallFollower:
             Control period, s: the integrators advance by it after this tick's command
             (0: they hold). The command uses the integral force of the previous ticks.
         """
-        o = self._out
-        _follow(float(x), float(psi), float(z), float(phi), float(theta), float(u), float(v),
-                float(w), float(r), self._p, self._model.packed, self._fi, o)
-        fi = -self._fi  # the force applied this tick, {I}
-        self._sat = [o[8] > 0.5, o[9] > 0.5, o[10] > 0.5]
+        sp, g, model, l = self._setpoint, self._gains, self._model, self.lever_arm[0]
+        e_x = -(x - sp.x_d)                        # {I} coordinate error (X_I = -x)
+        e_z = z - sp.z_d
+        e_psi = wrap(psi - sp.psi_d)
+        v1_sonar = np.array([u, v + l * r, w])     # sonar-point velocity (q dropped)
+        v1_d, r_d = kinematic_control(e_x, e_z, e_psi, phi, theta, psi, sp.ydot_d, g)
+        v1_d_dot, r_d_dot = kinematic_control_rates(v1_d, phi, theta, psi, v1_sonar, r, g)
+        nu_d, nu_d_dot = sonar_to_co(v1_d, r_d, l), sonar_to_co(v1_d_dot, r_d_dot, l)
+        fi = -self._fi  # the integral force applied this tick, {I}
+        tau_raw = (dynamic_control(nu_d, nu_d_dot, (u, v, w, 0.0, 0.0, r), phi, theta, psi,
+                                   e_x, e_z, e_psi, model, g, self.lever_arm)
+                   + integral_force_at_co(fi, phi, theta, psi))
+        tau, saturated = saturate(tau_raw, model.tau_max)
+        e_ydot = float((J1(phi, theta, psi) @ v1_sonar)[1]) - sp.ydot_d
+        self._sat = [bool(saturated[0]), bool(saturated[1]), bool(saturated[2])]
         if dt > 0.0:
-            self.integrate((-o[20], o[23], o[22]), dt)
-        return ControlOutput(o[0:4].copy(), o[4:8].copy(), o[8:12] > 0.5,
-                             (o[12], o[13], o[14], o[15]), (o[16], o[17], o[18], o[19]),
-                             float(o[20]), float(o[21]), float(o[22]), float(o[23]), fi)
+            self.integrate((e_x, e_ydot, e_z), dt)
+        return ControlOutput(tau, tau_raw, saturated, tuple(float(a) for a in nu_d),
+                             tuple(float(a) for a in nu_d_dot), float(x - sp.x_d), float(e_psi),
+                             float(e_z), e_ydot, fi)

@@ -33,9 +33,11 @@ from typing import Any, Callable
 
 import numpy as np
 
-from core.control import (GAIN_BOUNDS, LEVER_ARM_DEFAULT, SETPOINT_BOUNDS, Gains, NominalModel,
-                          Setpoint, WallFollower, dynamic_control, saturate, _bounded)
+from core.control import (GAIN_BOUNDS, SETPOINT_BOUNDS, Gains, NominalModel, Setpoint,
+                          WallFollower, _bounded, dynamic_control, integral_force_at_co,
+                          kinematic_control, saturate)
 from core.detect import DetectorConfig, WallDetector, WallFix
+from core.fossen import SONAR_LEVER_ARM
 from core.fusion import Estimate, WallEstimator
 from core.link import Link
 from core.messages import (AttitudeSample, AutopilotState, DepthSample, DvlSample, GyroSample,
@@ -89,7 +91,7 @@ class EngineConfig:
     gains: Gains = field(default_factory=Gains)
     detector: DetectorConfig = field(default_factory=DetectorConfig)
     model: NominalModel | None = None
-    lever_arm: tuple[float, float, float] = LEVER_ARM_DEFAULT
+    lever_arm: tuple[float, float, float] = SONAR_LEVER_ARM
 
     def __post_init__(self) -> None:
         s = object.__setattr__
@@ -442,14 +444,13 @@ class Engine:
         phi = est.phi if math.isfinite(est.phi) else 0.0
         theta = est.theta if math.isfinite(est.theta) else 0.0
         e_z = z - sp.z_d
-        w_d = -g.kz * e_z * math.cos(theta) * math.cos(phi)  # J1^T row 3 applied to [0, 0, -k_z e_z]
+        (_, _, w_d), _ = kinematic_control(0.0, e_z, 0.0, phi, theta, 0.0, 0.0, g)  # eq. 7's heave
         r_d = math.radians(self.config.search_yaw_rate_deg_s)
         nu = np.array([_finite(est.u), _finite(est.v), _finite(est.w), 0.0, 0.0, _finite(est.r)])
         tau_raw = dynamic_control(np.array([0.0, 0.0, w_d, r_d]), np.zeros(4), nu, phi, theta, 0.0,
                                   0.0, e_z, 0.0, self.model, g, self.follower.lever_arm)
         fz = float(self.follower.integral_force[2])  # a world-frame (down) force: J1^T [0, 0, fz]
-        tau_raw = tau_raw + np.array([-math.sin(theta), math.cos(theta) * math.sin(phi),
-                                      math.cos(theta) * math.cos(phi), 0.0]) * fz
+        tau_raw = tau_raw + integral_force_at_co(np.array([0.0, 0.0, fz]), phi, theta, 0.0)
         tau, sat = saturate(tau_raw, self.model.tau_max)
         self.follower.note_saturation(sat)
         self.follower.integrate((0.0, 0.0, e_z), self.config.period_s, axes=(False, False, True))

@@ -3,11 +3,14 @@
 One implementation shared by the controller's nominal model (:mod:`core.control`, the M, C,
 D, G bars of eq. 8 and J1 of eqs. 7-8) and the simulator's readable reference helpers
 (:mod:`sim.dynamics`, which wraps these around its parameter dict; the simulator may depend
-on the core, never the reverse). The compiled hot paths (``core.control._eq7``/``_eq8``,
-``sim.dynamics.rhs_nb``) inline the same formulas on scalars and are tested against these.
+on the core, never the reverse). The one compiled hot path, ``sim.dynamics.rhs_nb``, keeps
+compiled copies of J1 and the blocks on scalars (no allocation inside the RK4 loop); they are
+tested equal to these.
 
 Conventions: NED world, body x fwd / y stbd / z down, ZYX Euler angles
-``eta2 = (phi, theta, psi)`` in rad, origin CO (docs/ARCHITECTURE.md).
+``eta2 = (phi, theta, psi)`` in rad, origin CO (docs/ARCHITECTURE.md). Angles are wrapped with
+:func:`wrap`; the sonar head sits at :data:`SONAR_LEVER_ARM` from CO. Both have their one home
+here, beside J1, for the controller, the fusion and the simulator alike.
 """
 from __future__ import annotations
 
@@ -15,8 +18,19 @@ import math
 
 import numpy as np
 
-__all__ = ["skew", "J1", "J2", "rigid_body_mass", "coriolis_matrix", "damping_matrix",
-           "restoring_forces"]
+__all__ = ["SONAR_LEVER_ARM", "wrap", "skew", "J1", "J2", "rigid_body_mass", "coriolis_matrix",
+           "damping_matrix", "restoring_forces"]
+
+
+#: Sonar head position from CO in the body frame, m (half the hull length; an assumption, not
+#: measured on Nessie VI). The controller and the fusion take it as their default, the
+#: simulator mounts its sonar there.
+SONAR_LEVER_ARM: tuple[float, float, float] = (0.35, 0.0, 0.0)
+
+
+def wrap(a: float) -> float:
+    """Wrap an angle to [-pi, pi), rad."""
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
 def skew(a: np.ndarray) -> np.ndarray:

@@ -30,9 +30,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from core.fossen import SONAR_LEVER_ARM, J1, wrap
 from core.messages import AttitudeSample, DepthSample, DvlSample, GyroSample
-
-LEVER_ARM_DEFAULT = (0.35, 0.0, 0.0)
 
 
 @dataclass(frozen=True, slots=True)
@@ -99,10 +98,7 @@ def distance_rate(psi: float, phi: float, theta: float, v1: np.ndarray) -> float
     -------
     float, m/s
     """
-    cf, sf = math.cos(phi), math.sin(phi)
-    ct, st = math.cos(theta), math.sin(theta)
-    cp, sp = math.cos(psi), math.sin(psi)
-    return -(cp * ct * v1[0] + (cp * st * sf - sp * cf) * v1[1] + (cp * cf * st + sp * sf) * v1[2])
+    return -float(J1(phi, theta, psi)[0] @ v1)
 
 
 def along_wall_rate(psi: float, phi: float, theta: float, v1: np.ndarray) -> float:
@@ -110,10 +106,7 @@ def along_wall_rate(psi: float, phi: float, theta: float, v1: np.ndarray) -> flo
 
     Parameters as :func:`distance_rate`; returns m/s.
     """
-    cf, sf = math.cos(phi), math.sin(phi)
-    ct, st = math.cos(theta), math.sin(theta)
-    cp, sp = math.cos(psi), math.sin(psi)
-    return sp * ct * v1[0] + (sf * st * sp + cp * cf) * v1[1] + (st * sp * cf - cp * sf) * v1[2]
+    return float(J1(phi, theta, psi)[1] @ v1)
 
 
 def trapezoid_step(x: float, psi: float, dt: float, r0: float, r1: float,
@@ -124,11 +117,6 @@ def trapezoid_step(x: float, psi: float, dt: float, r0: float, r1: float,
     Returns the new (x, psi), m and rad.
     """
     return x + 0.5 * dt * (xdot0 + xdot1), psi + 0.5 * dt * (r0 + r1)
-
-
-def _wrap(a: float) -> float:
-    """Wrap an angle to [-pi, pi), rad (the state itself is integrated unwrapped)."""
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
 class _Inputs(NamedTuple):
@@ -170,7 +158,7 @@ class WallEstimator:
         How far back ticks are kept for capture-time correction; older fixes are refused.
     """
 
-    def __init__(self, lever_arm: tuple[float, float, float] = LEVER_ARM_DEFAULT, *,
+    def __init__(self, lever_arm: tuple[float, float, float] = SONAR_LEVER_ARM, *,
                  dvl_hold_s: float = 1.0, gyro_timeout_s: float = 0.5,
                  max_fix_age_s: float = 5.0, history_s: float = 3.0) -> None:
         la = np.asarray(lever_arm, dtype=float)
@@ -312,7 +300,7 @@ class WallEstimator:
         inp = tick.inp
         ydot = (along_wall_rate(tick.psi, inp.phi, inp.theta, np.asarray(inp.v1))
                 if math.isfinite(tick.psi) else math.nan)
-        psi = _wrap(tick.psi) if math.isfinite(tick.psi) else tick.psi
+        psi = wrap(tick.psi) if math.isfinite(tick.psi) else tick.psi  # integrated unwrapped
         return Estimate(t=t, x=tick.x, psi=psi, z=z, ydot=ydot, u=uvw[0], v=uvw[1],
                         w=uvw[2], r=inp.r, phi=inp.phi, theta=inp.theta, fix_age_s=age,
                         valid=status == "ok", status=status)
@@ -392,16 +380,16 @@ class WallEstimator:
         last = ticks[-1]
         if t >= last.t:
             dt = t - last.t
-            return last.x + dt * last.xdot, _wrap(last.psi + dt * last.inp.r)
+            return last.x + dt * last.xdot, wrap(last.psi + dt * last.inp.r)
         if t <= ticks[0].t:
-            return ticks[0].x, _wrap(ticks[0].psi)
+            return ticks[0].x, wrap(ticks[0].psi)
         lst = list(ticks)
         k = next(i for i, tk in enumerate(lst) if tk.t >= t)
         a, b = lst[k - 1], lst[k]
         if not (math.isfinite(a.x) and math.isfinite(b.x)):
             return (b.x, b.psi) if math.isfinite(b.x) else (math.nan, math.nan)
         f = (t - a.t) / (b.t - a.t)
-        return a.x + f * (b.x - a.x), _wrap(a.psi + f * (b.psi - a.psi))
+        return a.x + f * (b.x - a.x), wrap(a.psi + f * (b.psi - a.psi))
 
     def fix_age(self, t: float) -> float:
         """Time since the capture of the last applied fix, s (inf if none)."""

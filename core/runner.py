@@ -28,44 +28,38 @@ from typing import Any
 
 import numpy as np
 
+from core.fossen import SONAR_LEVER_ARM, J1, skew, wrap
 from core.recorder import jsonable
-
-LEVER_X = 0.35
 
 CSV_COLUMNS = ("t", "mode", "x_true", "x_est", "x_d", "psi_true_deg", "psi_est_deg", "psi_d_deg",
                "z_true", "z_est", "z_d", "ydot_true", "ydot_est", "ydot_d", "X", "Y", "Z", "N")
 
 
-def true_wall_state(eta, nu, wall: Any, lever_x: float = LEVER_X
+def true_wall_state(eta, nu, wall: Any, lever_arm=SONAR_LEVER_ARM
                     ) -> tuple[float, float, float, float]:
     """True (x, psi, z, ydot) from the simulator's state.
 
     Parameters
     ----------
     eta : (6,) NED pose of CO; nu : (6,) body velocity at CO; wall : sim.world.Wall
+    lever_arm : (3,) the sonar's position from CO, m
 
     Returns
     -------
     x : sonar-to-wall distance, m; psi : wall-relative yaw, rad; z : depth of CO, m;
     ydot : velocity of the sonar point along the wall ({I} y), m/s.
     """
-    n, e, z, phi, theta, psi = (float(a) for a in eta[:6])
-    u, v, w, p, q, r = (float(a) for a in nu[:6])
-    cf, sf, ct, st, cp, sp = (math.cos(phi), math.sin(phi), math.cos(theta), math.sin(theta),
-                              math.cos(psi), math.sin(psi))
-    # first two rows of R (= J1, eq. 2) times the lever arm (l, 0, 0) and the sonar velocity
-    # v_s = v + omega x (l, 0, 0) = (u, v + l r, w - l q)
-    R00, R01, R02 = cp * ct, cp * st * sf - sp * cf, cp * cf * st + sp * sf
-    R10, R11, R12 = sp * ct, sf * st * sp + cp * cf, st * sp * cf - cp * sf
-    psn, pse = n + R00 * lever_x, e + R10 * lever_x
-    vs1, vs2 = v + lever_x * r, w - lever_x * q
-    vn = R00 * u + R01 * vs1 + R02 * vs2
-    ve = R10 * u + R11 * vs1 + R12 * vs2
+    eta = np.asarray(eta[:6], dtype=float)
+    nu = np.asarray(nu[:6], dtype=float)
+    r_s = np.asarray(lever_arm, dtype=float)
+    R = J1(*eta[3:6])
+    psn, pse, _ = eta[0:3] + R @ r_s                  # the sonar's NED position
+    vn, ve, _ = R @ (nu[0:3] + skew(nu[3:6]) @ r_s)   # its velocity v + omega x r_s, in NED
     a = math.radians(wall.normal_deg)
     nn, ne = math.cos(a), math.sin(a)          # wall normal into the wall, NED
     dist = nn * (wall.point[0] - psn) + ne * (wall.point[1] - pse)
-    rel = (psi - a + math.pi) % (2.0 * math.pi) - math.pi
-    return dist, rel, z, -ne * vn + nn * ve    # along = z x n = (-sin a, cos a)
+    along = -ne * vn + nn * ve                 # along = z x n = (-sin a, cos a)
+    return float(dist), wrap(float(eta[5]) - a), float(eta[2]), float(along)
 
 
 def _moving_average(a: np.ndarray, n: int) -> np.ndarray:
@@ -193,7 +187,7 @@ def _run(scenario: Any, seed: int | None, duration: float | None, record: str | 
     t = rows[:, 0]
     m = t >= settle - 1e-9
     ex = rows[:, 1] - rows[:, 3]
-    epsi = np.degrees(np.vectorize(_wrap)(np.radians(rows[:, 4] - rows[:, 6])))
+    epsi = np.degrees(wrap(np.radians(rows[:, 4] - rows[:, 6])))
     ez = rows[:, 7] - rows[:, 9]
     eyd = rows[:, 10] - rows[:, 12]
     nav = max(1, int(round(cfg.control_rate_hz)))  # 1 s
@@ -233,10 +227,6 @@ def _run(scenario: Any, seed: int | None, duration: float | None, record: str | 
         out["series"] = rows
         out["modes"] = modes
     return out
-
-
-def _wrap(a: float) -> float:
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
 def open_csv(path: str):

@@ -238,6 +238,30 @@ def pack_params(params: dict, *, current_ned=(0.0, 0.0, 0.0), thruster_lag: bool
 #: scratch floats needed by :func:`rhs_nb`
 N_WORK = 64
 
+#: :func:`core.fossen.wrap`, compiled from the same source for the RK4 step
+wrap_nb = njit(cache=True)(fossen.wrap)
+
+
+@njit(cache=True)
+def J1_into(phi, theta, psi, R):
+    """:func:`core.fossen.J1` (paper eq. 2) written row-major into ``R`` (9,), compiled.
+
+    A copy of the rotation because the RK4 inner loop must not allocate (``fossen.J1``
+    returns a new array); tested equal to ``fossen.J1``.
+    """
+    cf, sf = math.cos(phi), math.sin(phi)
+    ct, st = math.cos(theta), math.sin(theta)
+    cp, sp = math.cos(psi), math.sin(psi)
+    R[0] = cp * ct
+    R[1] = cp * st * sf - sp * cf
+    R[2] = cp * cf * st + sp * sf
+    R[3] = sp * ct
+    R[4] = sf * st * sp + cp * cf
+    R[5] = st * sp * cf - cp * sf
+    R[6] = -st
+    R[7] = ct * sf
+    R[8] = ct * cf
+
 
 @njit(cache=True)
 def rhs_nb(t, x, tau6, P, Wv, dx, wk):
@@ -263,23 +287,12 @@ def rhs_nb(t, x, tau6, P, Wv, dx, wk):
     """
     phi = x[3]
     th = x[4]
-    psi = x[5]
     cf = math.cos(phi)
     sf = math.sin(phi)
     ct = math.cos(th)
     st = math.sin(th)
-    cp = math.cos(psi)
-    sp = math.sin(psi)
     R = wk[0:9]  # row-major J1(eta2), eq. 2
-    R[0] = cp * ct
-    R[1] = cp * st * sf - sp * cf
-    R[2] = cp * cf * st + sp * sf
-    R[3] = sp * ct
-    R[4] = sf * st * sp + cp * cf
-    R[5] = st * sp * cf - cp * sf
-    R[6] = -st
-    R[7] = ct * sf
-    R[8] = ct * cf
+    J1_into(phi, th, x[5], R)
 
     # fluid velocity (current + waves) and wave acceleration, NED, at the mean position
     uf = wk[9:12]
@@ -438,7 +451,7 @@ def _rk4_into(t, dt, x, tau6, P, Wv, out, wk):
     rhs_nb(t + dt, xs, tau6, P, Wv, k4, w)
     for i in range(n):
         out[i] = x[i] + dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
-    out[5] = (out[5] + math.pi) % (2.0 * math.pi) - math.pi
+    out[5] = wrap_nb(out[5])
     if P[P_LAG] < 0.5:
         out[THR] = tau6[0]
         out[THR + 1] = tau6[1]

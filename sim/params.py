@@ -20,8 +20,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
-#: Sonar head position from CO in the body frame, m (half the hull length; an assumption).
-SONAR_LEVER_ARM: tuple[float, float, float] = (0.35, 0.0, 0.0)
+from core.fossen import SONAR_LEVER_ARM  # noqa: F401  (the sonar mount; its home is the core's)
 
 DEFAULT_PARAMS: dict[str, Any] = {
     "rho": 1000.0,

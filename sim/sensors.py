@@ -44,8 +44,9 @@ from typing import Any
 
 import numpy as np
 
+from core.fossen import J1, wrap
 from core.messages import AttitudeSample, DepthSample, DvlSample, GyroSample, Sample
-from sim.world import World, wrap_angle
+from sim.world import World
 
 __all__ = ["EARTH_RATE", "SensorConfig", "SensorSuite"]
 
@@ -327,7 +328,7 @@ class SensorSuite:
         p_ms, p_eta, p_nu = prev
         a = (k_ms - p_ms) / (now_ms - p_ms)
         e = [p + a * (c - p) for p, c in zip(p_eta[:3], eta[:3])]
-        e += [wrap_angle(p + a * wrap_angle(c - p)) for p, c in zip(p_eta[3:], eta[3:])]
+        e += [wrap(p + a * wrap(c - p)) for p, c in zip(p_eta[3:], eta[3:])]
         return e, [p + a * (c - p) for p, c in zip(p_nu, nu)]
 
     def _dvl(self, t: float, eta: list[float], nu: list[float], world: World) -> DvlSample:
@@ -335,10 +336,8 @@ class SensorSuite:
         cfg = self.config
         noise = self._noise["dvl"].next()
         u_drop = noise[4]
-        phi, theta = eta[3], eta[4]
         r_m = self._dvl_mount
-        z_m = eta[2] + (-math.sin(theta) * r_m[0] + math.cos(theta) * math.sin(phi) * r_m[1]
-                        + math.cos(theta) * math.cos(phi) * r_m[2])
+        z_m = eta[2] + float(J1(eta[3], eta[4], eta[5])[2] @ r_m)   # depth of the mount
         altitude = float(world.floor_depth) - z_m
         lock = cfg.dvl_min_altitude <= altitude <= cfg.dvl_max_altitude and u_drop >= cfg.dvl_dropout
         if not lock:
@@ -363,9 +362,8 @@ class SensorSuite:
         w = self._noise["gyro"].next()
         self.gyro_bias += self._gyro_walk * w[1]
         # Earth rate in NED is Omega (cos lat, 0, -sin lat); the gyro sees its body-z part
-        phi, theta, psi = eta[3], eta[4], eta[5]
-        r02 = math.sin(psi) * math.sin(phi) + math.cos(psi) * math.cos(phi) * math.sin(theta)
-        earth = self._earth_n * r02 - self._earth_z * math.cos(theta) * math.cos(phi)
+        R = J1(eta[3], eta[4], eta[5])
+        earth = self._earth_n * R[0, 2] - self._earth_z * R[2, 2]
         r_true = nu[5] if self._gyro_last_r is None else 0.5 * (self._gyro_last_r + nu[5])
         self._gyro_last_r = nu[5]
         r = r_true + self.gyro_bias + earth + cfg.gyro_sigma * w[0]
@@ -376,16 +374,13 @@ class SensorSuite:
         w = self._noise["attitude"].next()
         return AttitudeSample(t, eta[3] + cfg.attitude_sigma_rp * w[0],
                               eta[4] + cfg.attitude_sigma_rp * w[1],
-                              wrap_angle(eta[5] + cfg.attitude_sigma_yaw * w[2]))
+                              wrap(eta[5] + cfg.attitude_sigma_yaw * w[2]))
 
     def _depth(self, t: float, eta: list[float], nu: list[float], world: World) -> DepthSample:
         """Depth of the pressure port: z + (R r_port)_z + noise."""
         cfg = self.config
         w = self._noise["depth"].next()[0]
-        phi, theta = eta[3], eta[4]
-        r_p = self._depth_mount
-        z = eta[2] + (-math.sin(theta) * r_p[0] + math.cos(theta) * math.sin(phi) * r_p[1]
-                      + math.cos(theta) * math.cos(phi) * r_p[2])
+        z = eta[2] + float(J1(eta[3], eta[4], eta[5])[2] @ self._depth_mount)   # (R r_port)_z
         if cfg.depth_wave_pressure and world.waves is not None:
             z += self._wave_pressure_head(t, eta, z, world)
         return DepthSample(t, z + cfg.depth_sigma * w)

@@ -29,9 +29,10 @@ from typing import Any
 
 import numpy as np
 
+from core.fossen import SONAR_LEVER_ARM
 from core.messages import SonarFrame, WallTruth
 from sim.dynamics import ACTUATED, VehicleModel, J1
-from sim.params import SONAR_LEVER_ARM, make_params
+from sim.params import make_params
 from sim.waves import WaveComponents
 from sim.world import World
 

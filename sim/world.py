@@ -12,10 +12,7 @@ from typing import Any
 
 import numpy as np
 
-
-def wrap_angle(a: float) -> float:
-    """Wrap an angle to [-pi, pi), rad."""
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
+from core.fossen import wrap
 
 
 @dataclass(frozen=True, slots=True)
@@ -58,7 +55,7 @@ class Wall:
 
     def relative_yaw(self, psi: float) -> float:
         """Yaw in the wall frame {I}: 0 facing the wall square on, clockwise positive, rad."""
-        return wrap_angle(psi - math.radians(self.normal_deg))
+        return wrap(psi - math.radians(self.normal_deg))
 
     def endpoints(self) -> tuple[np.ndarray, np.ndarray] | None:
         """The two ends of a finite wall (NED x, y), or None for an infinite wall."""

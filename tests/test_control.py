@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 from core.control import (Gains, NominalModel, Setpoint, WallFollower, dynamic_control,
-                          kinematic_control, kinematic_control_rates, saturate)
+                          kinematic_control, kinematic_control_rates, saturate, sonar_to_co)
+from core.fossen import SONAR_LEVER_ARM
 
 PAPER = Gains(kx=0.7, kz=0.5, kpsi=0.35, ku=0.5, kv=0.2, kw=0.5, kr=0.5)  # as printed
 PAPER_SI = Gains()  # the defaults: printed kinematic gains, dynamic gains x tau_max, kv 10
@@ -63,6 +64,14 @@ def test_eq8_position_force_at_sonar_adds_yaw_moment():
     np.testing.assert_allclose(tau, [0.0, -0.5, 0.0, -0.175], atol=1e-12)
 
 
+def test_desired_motion_moves_from_the_sonar_to_co_by_the_lever_arm():
+    """Turning at r_d = -0.07 rad/s the sonar, 0.35 m ahead of CO, sweeps sideways at
+    0.35 * -0.07 = -0.0245 m/s: for the sonar to sway at 0.025 m/s, CO sways at 0.0495 m/s;
+    surge, heave and yaw rate are the same at both points."""
+    np.testing.assert_allclose(sonar_to_co(np.array([0.1, 0.025, -0.05]), -0.07, 0.35),
+                               [0.1, 0.0495, -0.05, -0.07], atol=1e-15)
+
+
 def test_desired_rate_matches_derivative_of_eq7_along_motion():
     """The analytic u_d_dot..r_d_dot equal a central difference of eq. 7 along exact motion."""
     g = PAPER
@@ -85,8 +94,8 @@ def test_desired_rate_matches_derivative_of_eq7_along_motion():
     h = 1e-5
     num = (law(h) - law(-h)) / (2 * h)
     X, z, psi = state(0.0)
-    v1dd, rdd = kinematic_control_rates(X + x_d, z - z_d, 0.0, 0.0, psi, ydot_d,
-                                        np.array([u, v, w]), r, g)
+    v1_d, _ = kinematic_control(X + x_d, z - z_d, psi, 0.0, 0.0, psi, ydot_d, g)
+    v1dd, rdd = kinematic_control_rates(v1_d, 0.0, 0.0, psi, np.array([u, v, w]), r, g)
     np.testing.assert_allclose([*v1dd, rdd], num, atol=1e-7)
 
 
@@ -127,7 +136,7 @@ def test_gains_replace_is_all_or_nothing():
 
 
 def test_setpoint_bounds_and_degree_edge():
-    sp = Setpoint().with_key("psi_d_deg", "10")
+    sp = Setpoint().with_key("psi_d_deg", 10)
     assert sp.psi_d == pytest.approx(math.radians(10.0))
     with pytest.raises(ValueError, match=r"psi_d_deg: 60 is out of bounds \[-45, 45\] deg"):
         Setpoint().with_key("psi_d_deg", 60)
@@ -159,19 +168,20 @@ def test_perturbed_model_is_off_by_error_with_mixed_signs_and_seeded():
         base.perturbed(1.5, np.random.default_rng(0))
 
 
-def test_scalar_eq8_equals_matrix_form_with_coriolis_and_restoring():
-    """The per-tick scalar eq. 8 equals the full-matrix M, C(nu), D(nu), G(eta) form."""
-    from core.control import dynamic_control_matrix
-    model = NominalModel.from_params({"buoy_excess_N": 3.0}).perturbed(0.2, np.random.default_rng(7))
-    rng = np.random.default_rng(1)
-    for _ in range(20):
-        nu_d, nu_dd = rng.normal(0, 0.3, 4), rng.normal(0, 0.2, 4)
-        nu = rng.normal(0, 0.3, 6)
-        ang = rng.normal(0, 0.1, 3)
-        e = rng.normal(0, 0.5, 3)
-        a = dynamic_control(nu_d, nu_dd, nu, *ang, *e, model, PAPER)
-        b = dynamic_control_matrix(nu_d, nu_dd, nu, *ang, *e, model, PAPER)
-        np.testing.assert_allclose(a, b, atol=1e-10)
+def test_eq8_feed_forward_carries_coriolis_munk_moment_and_buoyancy_hand_computed():
+    """CG at CO (M = diag(52, 80, 85, ., ., 2.9)), B - W = 3 N, level, no errors, moving as
+    desired: nu = nu_d = (u, v, w, r) = (0.2, 0.05, 0, 0.1), nu_d_dot = 0. Coriolis with
+    a1 = M11 v1 = (10.4, 4, 0): -S(a1) (0, 0, r) = (-a1_y r, a1_x r, 0) = (-0.4, 1.04, 0) and
+    the Munk moment a1_y u - a1_x v = (80 - 52) u v = 0.28 N m; damping (12 + 60*0.2)*0.2 =
+    4.8 N, (15 + 150*0.05)*0.05 = 1.125 N, (2 + 9*0.1)*0.1 = 0.29 N m; restoring
+    Z = -(W - B) = +3 N (push down against the excess buoyancy).
+    X = 4.8 - 0.4 = 4.4, Y = 1.125 + 1.04 = 2.165, Z = 3, N = 0.29 + 0.28 = 0.57.
+    """
+    model = NominalModel.from_params({"r_bg": (0.0, 0.0, 0.0), "buoy_excess_N": 3.0})
+    nu_d = np.array([0.2, 0.05, 0.0, 0.1])
+    nu = np.array([0.2, 0.05, 0.0, 0.0, 0.0, 0.1])
+    tau = dynamic_control(nu_d, np.zeros(4), nu, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, model, PAPER)
+    np.testing.assert_allclose(tau, [4.4, 2.165, 3.0, 0.57], atol=1e-12)
 
 
 def _closed_loop_on_truth(model_error: float, seed: int, x0: float, psi0_deg: float, z0: float,
@@ -196,7 +206,8 @@ def _closed_loop_on_truth(model_error: float, seed: int, x0: float, psi0_deg: fl
             model = model.perturbed(model_error, np.random.default_rng(seed))
     params = make_params(vehicle)
     psi0 = math.radians(psi0_deg)
-    eta0 = [5.0 - x0 - 0.35 * math.cos(psi0), -0.35 * math.sin(psi0), z0, 0, 0, psi0]
+    lx = SONAR_LEVER_ARM[0]
+    eta0 = [5.0 - x0 - lx * math.cos(psi0), -lx * math.sin(psi0), z0, 0, 0, psi0]
     sim = Simulator(params, World((wall,), 4.0), eta0, np.zeros(6), seed,
                     sensors_config=False, sonar_config=False)
     sim.arm()

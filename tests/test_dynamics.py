@@ -116,6 +116,39 @@ def test_J1_is_a_rotation_and_J2_inverts_body_rates():
     assert np.allclose(dyn.J2(np.zeros(3)), np.eye(3))
 
 
+def test_J1_is_the_zyx_euler_rotation_of_eq2_and_its_compiled_copy_is_equal():
+    """J1(phi, theta, psi) = Rz(psi) Ry(theta) Rx(phi) (Fossen's ZYX convention, paper eq. 2),
+    built here from the three elementary rotations; the simulator's allocation-free compiled
+    copy (dyn.J1_into) gives the same matrix to the last bit."""
+    from core.fossen import J1
+
+    def Rx(a):
+        return np.array([[1, 0, 0], [0, math.cos(a), -math.sin(a)], [0, math.sin(a), math.cos(a)]])
+
+    def Ry(a):
+        return np.array([[math.cos(a), 0, math.sin(a)], [0, 1, 0], [-math.sin(a), 0, math.cos(a)]])
+
+    def Rz(a):
+        return np.array([[math.cos(a), -math.sin(a), 0], [math.sin(a), math.cos(a), 0], [0, 0, 1]])
+
+    rng = np.random.default_rng(4)
+    for phi, theta, psi in rng.uniform(-math.pi, math.pi, (50, 3)):
+        np.testing.assert_allclose(J1(phi, theta, psi), Rz(psi) @ Ry(theta) @ Rx(phi), atol=1e-15)
+        R = np.empty(9)
+        dyn.J1_into(phi, theta, psi, R)
+        np.testing.assert_array_equal(R.reshape(3, 3), J1(phi, theta, psi))
+
+
+def test_wrap_maps_angles_to_minus_pi_pi_and_its_compiled_copy_is_equal():
+    from core.fossen import wrap
+    assert wrap(math.pi) == -math.pi and wrap(-math.pi) == -math.pi
+    assert wrap(3 * math.pi / 2) == pytest.approx(-math.pi / 2)
+    assert wrap(-0.1 - 4 * math.pi) == pytest.approx(-0.1)
+    a = np.linspace(-20.0, 20.0, 4001)
+    np.testing.assert_array_equal(wrap(a), [wrap(float(x)) for x in a])   # arrays too
+    assert [dyn.wrap_nb(float(x)) for x in a] == [wrap(float(x)) for x in a]
+
+
 def test_numba_rhs_matches_readable_blocks_with_current_and_waves():
     p = make_params({"buoy_excess_N": 1.5, "r_bb": (0.01, -0.02, 0.0)})
     wave = RegularWave(0.15, 1.5, 30.0).realise()

@@ -6,11 +6,12 @@ import math
 import numpy as np
 import pytest
 
+from core import fossen
 from core.detect import WallFix
 from core.fusion import Estimate, WallEstimator, along_wall_rate, distance_rate
 from core.messages import AttitudeSample, DepthSample, DvlSample, GyroSample
 
-L = 0.35  # lever arm, m
+L = fossen.SONAR_LEVER_ARM[0]  # the default lever arm, m
 DT = 0.02
 
 
@@ -78,11 +79,7 @@ def test_lever_arm_turns_yaw_rate_into_sway_of_the_sonar():
 def test_distance_rate_is_minus_first_row_of_J1_with_roll_and_pitch():
     phi, theta, psi = 0.1, -0.2, 0.3
     v1 = np.array([0.4, -0.1, 0.2])
-    cf, sf, ct, st, cp, sp = (math.cos(phi), math.sin(phi), math.cos(theta), math.sin(theta),
-                              math.cos(psi), math.sin(psi))
-    J1 = np.array([[cp * ct, cp * st * sf - sp * cf, cp * cf * st + sp * sf],
-                   [sp * ct, sf * st * sp + cp * cf, st * sp * cf - cp * sf],
-                   [-st, ct * sf, ct * cf]])          # eq. 2
+    J1 = fossen.J1(phi, theta, psi)   # eq. 2 (tests/test_dynamics.py checks it is ZYX Euler)
     assert distance_rate(psi, phi, theta, v1) == pytest.approx(-(J1 @ v1)[0], abs=1e-15)
     assert along_wall_rate(psi, phi, theta, v1) == pytest.approx((J1 @ v1)[1], abs=1e-15)
     # facing the wall and moving forward closes the distance
