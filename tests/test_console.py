@@ -13,6 +13,7 @@ import time
 import pytest
 
 from console.app import ConsoleApp
+from console.main_screen import MainScreen
 from console.screens import HelpScreen
 from console.widgets.panels import PARAMS, ModeBar
 from core.channel import CoreClient
@@ -92,28 +93,10 @@ def core(tmp_path_factory):
         _stop(proc)
 
 
-_CHAR_KEYS = {".": "full_stop", "-": "minus", "+": "plus", "?": "question_mark"}
-_NAMED_CHARS = {"plus": "+", "minus": "-", "question_mark": "?", "enter": "\r"}
-
-
 async def press(pilot, *keys):
-    """Send key events through the app's driver, as Pilot.press does, but wait only for the
-    screen to process them (Pilot's idle heuristic waits up to 1 s per key while the console
-    is busy rendering 10 Hz telemetry)."""
-    from textual import events
-    app = pilot.app
+    """Press ``keys`` one at a time, as the operator would (Pilot.press)."""
     for k in keys:
-        if len(k) == 1:
-            key, char = _CHAR_KEYS.get(k, k), k
-        else:
-            key, char = k, _NAMED_CHARS.get(k)
-        ev = events.Key(key, char)
-        ev.set_sender(app)
-        app._driver.send_message(ev)
-        await asyncio.sleep(0.02)
-        await pilot._wait_for_screen()
-        await pilot._wait_for_screen()
-    await asyncio.sleep(0.02)
+        await pilot.press(k)
 
 
 async def type_value(pilot, text, submit=True):
@@ -142,55 +125,57 @@ def _app(address):
     return ConsoleApp(CoreClient(address), address, owns_client=True)
 
 
-async def _select(pilot, app, index):
+async def _select(pilot, main, index):
     for _ in range(len(PARAMS)):
-        if app.selected == index:
+        if main.selected == index:
             return
         await press(pilot, "down")
-    assert app.selected == index, "down arrow does not move the parameter selection"
+    assert main.selected == index, "down arrow does not move the parameter selection"
 
 
 @run_async
 async def test_gain_typed_in_ui_is_the_gain_the_core_applies(core):
     app = _app(core.address)
+    main = app.main_screen
     async with app.run_test(size=SIZE) as pilot:
-        assert await _until(pilot, lambda: app.core_state == "ok")
-        await _select(pilot, app, KX)
+        assert await _until(pilot, lambda: main.core_state == "ok")
+        await _select(pilot, main, KX)
         await type_value(pilot, "0.93")
-        assert await _until(pilot, lambda: (app.telemetry or {}).get("gains", {}).get("kx") == 0.93)
-        assert app.last_ack == {"ok": True, "op": "set", "key": "kx", "applied": 0.93}
-        assert core.telemetry(fresh_after=app.telemetry["t"])["gains"]["kx"] == 0.93
+        assert await _until(pilot, lambda: (main.telemetry or {}).get("gains", {}).get("kx") == 0.93)
+        assert main.last_ack == {"ok": True, "op": "set", "key": "kx", "applied": 0.93}
+        assert core.telemetry(fresh_after=main.telemetry["t"])["gains"]["kx"] == 0.93
         # step keys: + adds the increment shown (0.05) to the acked value
         await press(pilot, "plus")
-        assert await _until(pilot, lambda: app.telemetry["gains"]["kx"] == pytest.approx(0.98))
-        assert core.telemetry(fresh_after=app.telemetry["t"])["gains"]["kx"] == pytest.approx(0.98)
+        assert await _until(pilot, lambda: main.telemetry["gains"]["kx"] == pytest.approx(0.98))
+        assert core.telemetry(fresh_after=main.telemetry["t"])["gains"]["kx"] == pytest.approx(0.98)
         # the change is marked on the error plots
         assert any("kx=0.98" in lab for _, lab in app.query_one("#plots").marks)
         # revert: back to the run's starting values
         await press(pilot, "r")
-        assert await _until(pilot, lambda: app.telemetry["gains"]["kx"] == 0.7)
-        assert core.telemetry(fresh_after=app.telemetry["t"])["gains"]["kx"] == 0.7
+        assert await _until(pilot, lambda: main.telemetry["gains"]["kx"] == 0.7)
+        assert core.telemetry(fresh_after=main.telemetry["t"])["gains"]["kx"] == 0.7
         await app.action_quit()
 
 
 @run_async
 async def test_invalid_entries_refused_with_reason_and_nothing_applied(core):
     app = _app(core.address)
+    main = app.main_screen
     async with app.run_test(size=SIZE) as pilot:
-        assert await _until(pilot, lambda: app.core_state == "ok")
+        assert await _until(pilot, lambda: main.core_state == "ok")
         before = core.telemetry()
-        await _select(pilot, app, KX)
+        await _select(pilot, main, KX)
         await type_value(pilot, "abc")
-        assert "kx: 'abc' is not a number" in app.message and "nothing changed" in app.message
+        assert "kx: 'abc' is not a number" in main.message.plain and "nothing changed" in main.message.plain
         await type_value(pilot, "7")  # bounds of kx are (0, 5]
-        assert "kx: 7 is out of bounds (0, 5]" in app.message
+        assert "kx: 7 is out of bounds (0, 5]" in main.message.plain
         await type_value(pilot, "-0.1")
-        assert "out of bounds" in app.message
-        await _select(pilot, app, 0)  # x_d in [0.5, 30] m
+        assert "out of bounds" in main.message.plain
+        await _select(pilot, main, 0)  # x_d in [0.5, 30] m
         await type_value(pilot, "0.2")
-        assert "x_d: 0.2 is out of bounds [0.5, 30] m" in app.message
+        assert "x_d: 0.2 is out of bounds [0.5, 30] m" in main.message.plain
         await pilot.pause(0.5)
-        assert app.last_ack is None  # nothing was sent
+        assert main.last_ack is None  # nothing was sent
         after = core.telemetry(fresh_after=before["t"])
         assert after["gains"] == before["gains"] and after["setpoint"] == before["setpoint"]
         await app.action_quit()
@@ -199,31 +184,33 @@ async def test_invalid_entries_refused_with_reason_and_nothing_applied(core):
 @run_async
 async def test_stop_key_zeros_thrust_while_typing_in_the_entry_box(core):
     app = _app(core.address)
+    main = app.main_screen
     async with app.run_test(size=SIZE) as pilot:
-        assert await _until(pilot, lambda: app.core_state == "ok")
-        if not app.telemetry["armed"]:
+        assert await _until(pilot, lambda: main.core_state == "ok")
+        if not main.telemetry["armed"]:
             await press(pilot, "a")
-        assert await _until(pilot, lambda: app.telemetry["armed"]
-                            and any(abs(v) > 1e-3 for v in app.telemetry["tau"]))
+        assert await _until(pilot, lambda: main.telemetry["armed"]
+                            and any(abs(v) > 1e-3 for v in main.telemetry["tau"]))
         await type_value(pilot, "1.2", submit=False)
         entry = app.query_one("#entry")
         assert app.focused is entry and entry.value == "1.2"
-        t_press = app.telemetry["t"]
+        t_press = main.telemetry["t"]
         await press(pilot, "ctrl+x")
         assert entry.value == "1.2"  # the key went to the stop action, not into the box
-        assert await _until(pilot, lambda: app.telemetry["t"] > t_press and not app.telemetry["armed"], 3)
+        assert await _until(pilot, lambda: main.telemetry["t"] > t_press and not main.telemetry["armed"], 3)
         tel = core.telemetry(fresh_after=t_press)
         assert tel["tau"] == [0.0, 0.0, 0.0, 0.0] and tel["armed"] is False
         assert tel["mode"] == "FAILSAFE" and tel["mode_reason"] == "stop command"
         # re-arm from the keyboard for the other tests (Esc leaves the box first)
         await press(pilot, "escape", "a")
-        assert await _until(pilot, lambda: app.telemetry["armed"] is True)
+        assert await _until(pilot, lambda: main.telemetry["armed"] is True)
         await app.action_quit()
 
 
 @run_async
 async def test_help_screen_lists_every_binding(core):
     app = _app(core.address)
+    main = app.main_screen
     async with app.run_test(size=SIZE) as pilot:
         await press(pilot, "question_mark")
         assert isinstance(app.screen, HelpScreen)
@@ -231,16 +218,16 @@ async def test_help_screen_lists_every_binding(core):
         con = Console(width=120, record=True, file=open(os.devnull, "w"))
         con.print(app.screen.table)
         text = con.export_text()
-        for b in app.BINDINGS:  # every key, what it does, and its id
+        for b in MainScreen.BINDINGS:  # every key, what it does, and its id
             line = next((ln for ln in text.splitlines() if ln.rstrip().endswith(f" {b.id}")), None)  # id column
             assert line is not None, b.id
             assert b.description in line
         await press(pilot, "ctrl+x")  # the stop key works on the help screen too
-        assert await _until(pilot, lambda: app.last_ack is not None and app.last_ack["op"] == "stop")
+        assert await _until(pilot, lambda: main.last_ack is not None and main.last_ack["op"] == "stop")
         await press(pilot, "escape")
         assert not isinstance(app.screen, HelpScreen)
         await press(pilot, "a")
-        assert await _until(pilot, lambda: app.telemetry and app.telemetry["armed"] is True)
+        assert await _until(pilot, lambda: main.telemetry and main.telemetry["armed"] is True)
         await app.action_quit()
 
 
@@ -249,19 +236,20 @@ async def test_core_lost_is_shown_and_a_restarted_core_is_picked_up(tmp_path):
     address = f"tcp://127.0.0.1:{free_port_pair()}"
     proc, _ = _start(tmp_path, address, "first")
     app = _app(address)
+    main = app.main_screen
     try:
         async with app.run_test(size=SIZE) as pilot:
-            assert await _until(pilot, lambda: app.core_state == "ok", 120)  # may JIT-compile
+            assert await _until(pilot, lambda: main.core_state == "ok", 120)  # may JIT-compile
             await asyncio.get_running_loop().run_in_executor(None, _stop, proc)
-            assert await _until(pilot, lambda: app.core_state == "lost", 5)
+            assert await _until(pilot, lambda: main.core_state == "lost", 5)
             assert "CORE LOST" in app.query_one(ModeBar).text.plain
             proc, _ = _start(tmp_path, address, "second")
-            assert await _until(pilot, lambda: app.core_state == "ok", 60)
+            assert await _until(pilot, lambda: main.core_state == "ok", 60)
             assert "CORE LOST" not in app.query_one(ModeBar).text.plain
             # commands reach the new core too
             await press(pilot, "d")
-            assert await _until(pilot, lambda: app.last_ack is not None and app.last_ack.get("op") == "disarm"
-                                and app.last_ack["ok"], 5)
+            assert await _until(pilot, lambda: main.last_ack is not None and main.last_ack.get("op") == "disarm"
+                                and main.last_ack["ok"], 5)
             await app.action_quit()
     finally:
         _stop(proc)

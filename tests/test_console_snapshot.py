@@ -24,7 +24,9 @@ import pytest
 from rich.cells import cell_len
 
 from console.app import ConsoleApp
-from console.widgets.panels import PARAMS
+from console.messages import FrameReceived, TelemetryReceived
+from console.widgets.panels import PARAMS, LinksPanel, TuningTable
+from console.widgets.sonar import SonarFan
 from core.channel import TOPIC_FRAME, TOPIC_TELEMETRY, decode_frame
 from core.server import frame_message, make_engine
 
@@ -112,10 +114,14 @@ def _replay(recording, alternatives=False):
     tels, packet = recording
 
     async def run_before(pilot):
-        app = pilot.app
+        screen = pilot.app.screen
         for tel in tels:
-            app.ingest_telemetry(tel)
-        app.ingest_frame(packet)
+            screen.post_message(TelemetryReceived(tel))
+        screen.post_message(FrameReceived(packet))
+        for _ in range(200):  # until the screen has handled them all
+            await pilot.pause()
+            if screen.telemetry is tels[-1] and screen.query_one(SonarFan).frame is packet:
+                break
         if alternatives:
             await pilot.press("o")
         await pilot.pause()
@@ -169,7 +175,7 @@ def _text_panels(app):
 def test_links_panel_shows_every_line_unwrapped_at_160x50(recording):
     """The known bug: the 'loop' line wrapped and pushed the wall-tick line out of the panel."""
     async def body(app, pilot):
-        links = app.w.links
+        links = app.screen.query_one(LinksPanel)
         width = links.size.width
         lines = links.text.plain.split("\n")
         assert max(cell_len(ln) for ln in lines) <= width, [ln for ln in lines if cell_len(ln) > width]
@@ -197,7 +203,7 @@ def test_no_panel_line_wraps_or_is_cut(recording, size):
             if w.id != "modebar":  # one row by design
                 assert w.size.height == len(lines), f"{w.id} at {size}"
             assert _rows(w) == [ln.rstrip() for ln in lines], w.id
-        fan = app.w.fan
+        fan = app.screen.query_one(SonarFan)
         assert fan.legend and all(len(row) <= fan.size.width for row in fan.legend)
         fan_rows = _rows(fan)
         assert fan_rows[0].startswith((" frame 50  RANSAC x  2.49 m psi", " RANSAC x  2.49 m psi"))
@@ -218,10 +224,10 @@ def test_mode_bar_fits_any_width(recording):
         assert "core replay paper-calm seed 1" not in plain and "fixes 50 ok/0 rej" in plain
         assert plain.startswith(" SERVOING  wall acquired \u2502 ARMED") and "fix age 0.50 s" in plain
         tel["mode_reason"] = "link down: sonar (no frame from 192.168.2.42:52100 for 3.0 s)"
-        bar.show(tel, "ok", app.address)
+        bar.telemetry = tel
         assert bar.text.cell_len <= 80 and "\u2026" in bar.text.plain and "fix age 0.50 s" in bar.text.plain
         assert bar.text.plain.startswith(" SERVOING  link down: sonar (no frame from")
-        bar.show(tel, "lost", "tcp://192.168.2.42:47800")
+        bar.core_state, bar.address = "lost", "tcp://192.168.2.42:47800"
         assert bar.text.cell_len <= 80 and bar.text.plain.startswith(" CORE LOST ")
     _run(recording, (80, 24), body)
 
@@ -230,7 +236,7 @@ def test_mode_bar_fits_any_width(recording):
 def test_fits_overlay_legend_fits(recording, size):
     """With 'o', RANSAC, LSQ and Hough each keep their x and psi in the fan's legend rows."""
     async def body(app, pilot):
-        fan = app.w.fan
+        fan = app.screen.query_one(SonarFan)
         rows = _rows(fan)[:len(fan.legend)]
         assert all(len(r) <= fan.size.width for r in fan.legend)
         text = " ".join(rows)
@@ -242,16 +248,16 @@ def test_fits_overlay_legend_fits(recording, size):
 def test_selected_row_is_scrolled_into_view_at_80x24(recording):
     """At 80x24 the right column scrolls: selecting a gain below the fold brings it up."""
     async def body(app, pilot):
-        right, table = app.query_one("#right"), app.w.tuning
+        right, table = app.query_one("#right"), app.query_one(TuningTable)
         for _ in range(len(PARAMS) - 1):  # down to ki_z, on the last row (ki x y z)
             await pilot.press("down")
         await pilot.pause()
-        assert app.selected == len(PARAMS) - 1
+        assert app.screen.selected == len(PARAMS) - 1
         assert right.scroll_offset.y > 0
-        row_y = table.region.y + table.row_of(app.selected)  # the header, one row per parameter
+        row_y = table.region.y + table.row_of(app.screen.selected)  # the header, one row per parameter
         assert right.region.y <= row_y < right.region.bottom  # but the three ki share the last
-        assert _rows(table)[table.row_of(app.selected)].startswith("\u25b6 ki x y z")
-        assert table.row_of(app.selected) == len(PARAMS) - 2 == len(_rows(table)) - 1
+        assert _rows(table)[table.row_of(app.screen.selected)].startswith("\u25b6 ki x y z")
+        assert table.row_of(app.screen.selected) == len(PARAMS) - 2 == len(_rows(table)) - 1
     _run(recording, (80, 24), body)
 
 
@@ -259,14 +265,14 @@ def test_a_line_too_long_wraps_onto_rows_of_its_own(recording):
     """The safety net: a line wider than its panel (a long message) takes the rows it needs;
     nothing after it, and none of it, is lost."""
     async def body(app, pilot):
-        msg = app.w.msg
+        msg = app.query_one("#tuning-msg")
         text = "refused by core: " + " ".join(f"word{i}" for i in range(16)) + " end"  # 120 columns
-        app.set_message(text, False)
+        app.screen.set_message(text, False)
         await pilot.pause()
         await pilot.pause()
         assert msg.size.height == 2
         assert " ".join(_rows(msg)) == text
-        app.set_message("short again", True)
+        app.screen.set_message("short again", True)
         await pilot.pause()
         await pilot.pause()
         assert msg.size.height == 1 and _rows(msg) == ["short again"]

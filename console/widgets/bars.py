@@ -3,6 +3,7 @@ from __future__ import annotations
 
 from rich.cells import cell_len
 from rich.text import Text
+from textual.reactive import reactive
 
 from console.widgets.panels import TextPanel
 
@@ -26,15 +27,18 @@ def bar(frac: float, half: int) -> tuple[str, str]:
 class ThrustBars(TextPanel):
     """tau against tau_max for each actuated DOF; saturated axes drawn red with 'SAT'."""
 
-    WIDTH_AWARE = True
+    telemetry: reactive[dict | None] = reactive(None, repaint=False)
 
-    def show(self, tel: dict | None) -> None:
+    def watch_telemetry(self) -> None:
+        self.update_text()
+
+    def make_text(self) -> Text:
+        tel = self.telemetry
         t = Text()
         w = self.size.width or 40
         if not tel:
             t.append("thrust: no telemetry", style="dim")
-            self.set_text(t)
-            return
+            return t
         tau = tel.get("tau") or [0.0] * 4
         tmax = tel.get("tau_max") or [1.0] * 4
         sat = tel.get("saturated") or [False] * 4
@@ -54,4 +58,4 @@ class ThrustBars(TextPanel):
             t.append(" SAT" if sat[i] else "    ", style="bold red")
             t.append("\n")
         t.rstrip()
-        self.set_text(t)
+        return t

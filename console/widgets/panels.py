@@ -1,8 +1,9 @@
-"""Text panels: mode bar, estimate, tuning table, link health and loop timing, alerts.
+"""Text panels: mode bar, estimate, tuning table, link health and loop timing, message line.
 
-A :class:`TextPanel` re-renders only when its text changed, repaints only the rows that
-changed, and asks for a new layout only when its number of rows changes (a line added or
-removed, or one that starts or stops wrapping: a wrapped line never hides the next one).
+Each panel is a :class:`TextPanel`: Textual draws its ``text`` (``render``), and each panel
+builds that text from reactives bound to the main screen's (``data_bind``), so a new
+telemetry snapshot reaches every panel by assignment, and a panel whose text did not change
+is not repainted.
 """
 from __future__ import annotations
 
@@ -10,13 +11,8 @@ import math
 from dataclasses import dataclass
 
 from rich.cells import cell_len
-from rich.segment import Segment
 from rich.text import Text
-from textual.content import Content
-from textual.geometry import Region
-from textual.strip import Strip
-from textual.style import Style as TStyle
-from textual.visual import RenderOptions
+from textual.reactive import reactive
 from textual.widget import Widget
 
 
@@ -27,178 +23,54 @@ def fmt(v, spec: str = "+.3f", none: str = "--") -> str:
 
 
 class TextPanel(Widget):
-    """A widget showing one Rich Text, repainting only the rows that changed.
+    """Lines of Rich Text drawn by Textual, the panel as tall as the rows they take.
 
-    The Text is rendered with Textual's own Content rendering (the same wrapping, styles and
-    selection offsets as a plain ``render()``), straight to Strips kept by the widget; a new
-    Text re-renders once and refreshes only the rows whose Strips differ, with no new layout
-    unless the number of rows changed. The height is every row the Text takes, a wrapping
-    line's rows included, so a line that wraps never pushes the next one out of the panel
-    (the panels format their lines to fit, so none wraps at the sizes the console is laid
-    out for). At 10 Hz telemetry most rows of a panel stay as they
-    are (headers, tables whose values did not move) and are not repainted.
+    ``text`` is reactive: assigning a Text that differs repaints the panel; the layout is
+    asked for only when its rows may change (a line more or less, or a line wider than the
+    panel, which wraps onto rows of its own and never pushes the next line out). Subclasses
+    build it in :meth:`make_text` from their own reactives, and again when resized (their
+    lines are formatted to fit the width).
     """
 
     DEFAULT_CSS = "TextPanel { height: auto; }"
 
-    #: re-render the app's panels when this one is resized (its show() reads its width)
-    WIDTH_AWARE = False
+    text: reactive[Text] = reactive(Text, repaint=False)
 
-    def __init__(self, **kw):
-        super().__init__(**kw)
-        self.text = Text()
-        self._rows: list[Strip] = []
-        self._n_rows = 0  # rows the Text takes at the current width, wrapped lines included
-        self._laid_rows = 0  # the row count the layout was last given (or asked for)
-        self._render_key: tuple | None = None  # (width, height, visual style) of _rows
+    def make_text(self) -> Text:
+        """The text to show, from the panel's reactives and width (the base panel: as set)."""
+        return self.text
 
-    @staticmethod
-    def _same(a: Text, b: Text) -> bool:
-        return a.plain == b.plain and a.spans == b.spans and a.style == b.style
+    def update_text(self) -> None:
+        self.text = self.make_text()
 
-    def set_text(self, text: Text) -> None:
-        if self._same(text, self.text):
-            return
-        self.text = text
-        size = self.size  # (a property computed from the region: read once)
-        if not self.is_mounted or not size.width:
-            self._render_key = None
-            self.refresh(layout=True)
-            return
-        fresh = self._render_key == (size.width, size.height, self.visual_style)
-        old = self._rows
-        self._build(size)
-        if self._n_rows != self._laid_rows:  # a line more or less, or one (un)wrapping
-            self._laid_rows = self._n_rows
+    def _shape(self, text: Text) -> tuple[int, bool]:
+        """(lines, whether one is wider than the panel)."""
+        lines = text.plain.split("\n")
+        width = self.size.width
+        return len(lines), bool(width) and any(cell_len(ln) > width for ln in lines)
+
+    def watch_text(self, old: Text, new: Text) -> None:
+        shape = self._shape(new)
+        if shape != self._shape(old) or shape[1]:
+            self.clear_cached_dimensions()  # Textual keeps the height it measured per width
             self.refresh(layout=True)
             self.call_after_refresh(self._check_height)
-            return
-        if not fresh:
+        else:
             self.refresh()
-            return
-        w = size.width
-        rows = self._rows
-        changed = [y for y in range(max(len(rows), len(old)))
-                   if y >= len(rows) or y >= len(old) or rows[y] != old[y]]
-        if changed:
-            self.refresh(*(Region(0, y, w, 1) for y in changed))
 
     def _check_height(self) -> None:
-        """Ask for the layout again if it kept the old height: a layout asked for while one
-        is pending is folded into it, and Textual may then keep the widget's cached box
-        model (seen when a resize re-renders a panel). Only after a change of row count."""
-        h = self.styles.height
-        if (h is None or h.is_auto) and self.size.width and self.size.height != max(1, self._n_rows):
+        """Ask for the layout again if it kept the old height. A layout asked for while one is
+        pending is folded into it, and a box model measured in between is then kept (seen
+        when a resize changes a panel's text); only after a change of rows."""
+        h, size = self.styles.height, self.size
+        if (h is None or h.is_auto) and size.width and size.height != self.get_content_height(size, size, size.width):
             self.refresh(layout=True)
 
-    def _build(self, size=None) -> None:
-        """Render the Text to rows, exactly as Textual's Content rendering would.
-
-        Lines that fit the width (nearly all) take a fast path that builds the Segments
-        directly, with the combined styles cached per span combination and the per-cell
-        selection offsets cached per position; an overflowing (wrapping) line, and the whole
-        Text while a selection is active, go through :meth:`Content.render_strips`.
-        """
-        width, height = size or self.size
-        vstyle = self.visual_style
-        if self._render_key is None or self._render_key[2] != vstyle:
-            self._style_cache: dict = {}
-            self._wrapped: dict[int, tuple] = {}  # y -> (line key, its rows)
-        self._render_key = (width, height, vstyle)
-        if not width:
-            self._rows, self._n_rows = [], 0
-            return
-        selection = self.text_selection
-        if selection is not None or self.text.style:
-            rows = self._content_rows(self.text, width, None, selection)
-            self._rows, self._n_rows = rows[:height], len(rows)
-            return
-        rows: list[Strip] = []
-        for y, line in enumerate(self.text.split("\n", allow_blank=True)):
-            if cell_len(line.plain) <= width:
-                rows.append(self._fast_line(line, y, vstyle))
-            else:  # wraps: Content's own wrapping, with this line's y in the offsets
-                key = (line.plain, tuple(line.spans), y, width)
-                got = self._wrapped.get(y)
-                if got is None or got[0] != key:
-                    got = self._wrapped[y] = (key, self._content_rows(Text("\n" * y) + line, width, None, None)[y:])
-                rows.extend(got[1])
-        self._rows, self._n_rows = rows[:height], len(rows)
-
-    def _content_rows(self, text: Text, width: int, height: int | None, selection) -> list[Strip]:
-        sel_style = (None if selection is None else
-                     TStyle.from_styles(self.screen.get_component_styles("screen--selection")))
-        content = Content.from_rich_text(text, console=self.app.console)
-        opts = RenderOptions(self._get_style, self.styles, selection, sel_style)
-        return content.render_strips(width, height, self.visual_style, opts)
-
-    def _fast_line(self, line: Text, y: int, vstyle: TStyle) -> Strip:
-        """One line that fits: the Segments ``Content.render`` + ``to_strip`` would give."""
-        plain = line.plain
-        cache = self._style_cache
-        spans = line.spans
-        segs: list[Segment] = []
-        if not spans:
-            bounds = [(0, len(plain), ())]
-        else:
-            cuts = sorted({0, len(plain), *(sp.start for sp in spans), *(sp.end for sp in spans)})
-            bounds = [(a, b, tuple(i for i, sp in enumerate(spans) if sp.start <= a < sp.end))
-                      for a, b in zip(cuts, cuts[1:]) if b > a]
-        for a, b, active in bounds:
-            key = (tuple(spans[i].style for i in active) if spans else None, a, y)
-            rs = cache.get(key)
-            if rs is None:
-                if spans:
-                    tstyle = TStyle.combine([vstyle, *(self._span_style(spans[i].style) for i in active)])
-                else:
-                    tstyle = vstyle
-                rs = cache[key] = (vstyle + tstyle).rich_style_with_offset(a, y)
-            segs.append(Segment(plain[a:b], rs))
-        return Strip(segs, cell_len(plain))
-
-    def _span_style(self, style) -> TStyle:
-        cache = self._style_cache
-        k = ("span", style)
-        ts = cache.get(k)
-        if ts is None:
-            rich = self.app.console.get_style(style) if isinstance(style, str) else style
-            ts = cache[k] = TStyle.from_rich_style(rich, self.app.ansi_theme)
-        return ts
-
     def render(self) -> Text:
-        return self.text  # for text selection (get_selection); drawing is render_line's
+        return self.text
 
-    def render_line(self, y: int) -> Strip:
-        size = self.size
-        if self._render_key != (size.width, size.height, self.visual_style):
-            self._build(size)
-        if 0 <= y < len(self._rows):
-            return self._rows[y]
-        return Strip.blank(size.width, self.visual_style.rich_style)
-
-    def notify_style_update(self) -> None:
-        super().notify_style_update()
-        self._render_key = None
-
-    def selection_updated(self, selection) -> None:
-        self._render_key = None
-        self.refresh()
-
-    def get_content_height(self, container, viewport, width: int) -> int:
-        """Every row the Text takes at ``width``: a line that wraps never pushes the next
-        one out of the panel (layout only: not called per update)."""
-        n = 0
-        for line in self.text.split("\n", allow_blank=True):
-            if width <= 0 or cell_len(line.plain) <= width:
-                n += 1
-            else:
-                n += len(self._content_rows(line, width, None, None))
-        self._laid_rows = n
-        return max(1, n)
-
-    def on_resize(self, event) -> None:
-        if self.WIDTH_AWARE and hasattr(self.app, "_render_all"):
-            self.app._render_all()
+    def on_resize(self) -> None:
+        self.update_text()
 
 
 MODE_STYLES = {"DISARMED": "black on grey70", "SEARCHING": "black on yellow",
@@ -214,9 +86,28 @@ class ModeBar(TextPanel):
     reason that still does not fit is cut with an ellipsis.
     """
 
-    WIDTH_AWARE = True
+    telemetry: reactive[dict | None] = reactive(None, repaint=False)
+    #: "connecting", "ok" or "lost"
+    core_state: reactive[str] = reactive("connecting", repaint=False)
 
-    def show(self, tel: dict | None, core_state: str, address: str) -> None:
+    #: the core's address
+    address: reactive[str] = reactive("", repaint=False)
+
+    def __init__(self, address: str = "", **kw):
+        super().__init__(**kw)
+        self.set_reactive(ModeBar.address, address)
+
+    def watch_telemetry(self) -> None:
+        self.update_text()
+
+    def watch_core_state(self) -> None:
+        self.update_text()
+
+    def watch_address(self) -> None:
+        self.update_text()
+
+    def make_text(self) -> Text:
+        tel, core_state, address = self.telemetry, self.core_state, self.address
         width = self.size.width or 160
         if core_state == "lost":
             t = Text()
@@ -231,7 +122,7 @@ class ModeBar(TextPanel):
             t = self._status(tel, address, width)
         if t.cell_len > width:
             t.truncate(width, overflow="ellipsis")
-        self.set_text(t)
+        return t
 
     @staticmethod
     def _status(tel: dict, address: str, width: int) -> Text:
@@ -270,14 +161,17 @@ class EstimatePanel(TextPanel):
     columns) the rates, attitude and fix age take three shorter lines, so that no line wraps.
     """
 
-    WIDTH_AWARE = True
+    telemetry: reactive[dict | None] = reactive(None, repaint=False)
 
-    def show(self, tel: dict | None) -> None:
+    def watch_telemetry(self) -> None:
+        self.update_text()
+
+    def make_text(self) -> Text:
+        tel = self.telemetry
         t = Text()
         if not tel or not tel.get("estimate"):
             t.append("no estimate yet", style="dim")
-            self.set_text(t)
-            return
+            return t
         w = self.size.width
         wide = w >= 48 or w == 0
         e, sp, tr = tel["estimate"], tel.get("setpoint") or {}, tel.get("truth") or {}
@@ -302,7 +196,7 @@ class EstimatePanel(TextPanel):
         else:
             t.append(f"{uvw}\n  {r}  {att}\n  {age}")
             t.append("  NOT VALID" if invalid else "", style="bold red")
-        self.set_text(t)
+        return t
 
 
 @dataclass(frozen=True, slots=True)
@@ -333,7 +227,13 @@ class TuningTable(TextPanel):
     column; the units stay whole.
     """
 
-    WIDTH_AWARE = True
+    telemetry: reactive[dict | None] = reactive(None, repaint=False)
+    #: index into PARAMS of the selected row
+    selected: reactive[int] = reactive(0, repaint=False)
+    #: the step of each parameter (key -> increment)
+    steps: reactive[dict] = reactive(dict, repaint=False)
+    #: each parameter's value at the start of the core session
+    start_values: reactive[dict] = reactive(dict, repaint=False)
     #: parameters that share the last row
     SHARED = ("ki_x", "ki_y", "ki_z")
 
@@ -343,7 +243,22 @@ class TuningTable(TextPanel):
         first_shared = len(PARAMS) - len(cls.SHARED)
         return 1 + min(index, first_shared)
 
-    def show(self, tel: dict | None, selected: int, steps: dict[str, float], start: dict) -> None:
+    def watch_telemetry(self) -> None:
+        self.update_text()
+
+    def watch_selected(self) -> None:
+        self.update_text()
+
+    def watch_steps(self) -> None:
+        self.update_text()
+
+    def watch_start_values(self) -> None:
+        self.update_text()
+
+    def make_text(self) -> Text:
+        tel, selected, steps, start = self.telemetry, self.selected, self.steps, self.start_values
+        if not steps:  # before the screen's steps are bound
+            return Text()
         w = self.size.width
         wide = w >= 48 or w == 0  # narrow: no 'start' column
         t = Text()
@@ -380,7 +295,7 @@ class TuningTable(TextPanel):
                 t.append(f"{fmt(v, '5.3g')}", style=style.strip())
             t.append(f"{steps[cur.key]:9.3g}", style="bold" if on else "")
         t.rstrip()
-        self.set_text(t)
+        return t
 
 
 class LinksPanel(TextPanel):
@@ -392,9 +307,13 @@ class LinksPanel(TextPanel):
     the panel's width, so no line wraps (64 columns suffice).
     """
 
-    WIDTH_AWARE = True
+    telemetry: reactive[dict | None] = reactive(None, repaint=False)
 
-    def show(self, tel: dict | None) -> None:
+    def watch_telemetry(self) -> None:
+        self.update_text()
+
+    def make_text(self) -> Text:
+        tel = self.telemetry
         width = self.size.width or 68
         t = Text()
         t.append(f"{'link':<10}{'Hz':>7}{'age s':>8}{'errors':>8}  state\n", style="bold underline")
@@ -426,4 +345,4 @@ class LinksPanel(TextPanel):
         t.append(f"{stats(lp, 'compute_ms')}   overruns {lp.get('overruns', 0)}\n")
         t.append(f"{'wall tick':<14}", style="bold")
         t.append(stats(sv, "wall_period_ms"))
-        self.set_text(t)
+        return t

@@ -4,7 +4,8 @@ Drawn with the line API: each terminal cell is two pixels stacked (upper half bl
 foreground colour the upper pixel, the background the lower), so the fan has double vertical
 resolution and square-ish pixels. The polar -> pixel lookup is computed once per widget size
 and frame geometry; a new frame costs one fancy-index and one pass building Strips from a
-table of precomputed Styles.
+table of precomputed Styles. (An image is what the line API is for: as a Rich Text, the
+fan's ~3000 cells would be thousands of styled spans re-laid out per frame.)
 """
 from __future__ import annotations
 
@@ -14,6 +15,7 @@ import numpy as np
 from rich.color import Color
 from rich.segment import Segment
 from rich.style import Style
+from textual.reactive import reactive
 from textual.strip import Strip
 from textual.widget import Widget
 
@@ -137,41 +139,34 @@ def wall_line_points(x: float, psi: float, geo: FanGeometry) -> tuple[np.ndarray
 class SonarFan(Widget):
     """The sonar fan display.
 
-    Feed it with :meth:`set_frame` (a :class:`core.channel.FramePacket`) and
-    :meth:`set_setpoint` (x_d m, psi_d rad); toggle the least-squares and Hough fits with
-    :attr:`show_alternatives`.
+    Reactives: :attr:`frame` (a :class:`core.channel.FramePacket`), :attr:`wall_d` (the
+    desired wall, x_d m and psi_d rad) and :attr:`show_alternatives` (the least-squares and
+    Hough fits beside the accepted one). The image is rebuilt at the next paint after any of
+    them changes, or the size does.
     """
 
     DEFAULT_CSS = "SonarFan { height: 1fr; width: 1fr; background: black; }"
 
+    #: every new frame is drawn (no comparison of the images)
+    frame = reactive(None, always_update=True)
+    wall_d: reactive[tuple[float, float]] = reactive((math.nan, math.nan))
+    show_alternatives: reactive[bool] = reactive(False)
+
     def __init__(self, **kw):
         super().__init__(**kw)
-        self.frame = None
-        self.x_d = math.nan
-        self.psi_d = math.nan
-        self.show_alternatives = False
         self._geo: FanGeometry | None = None
         self._strips: list[Strip] = []
         self._dirty = True
         self.legend: list[str] = []  # the rows above the fan
 
-    # -- inputs
-    def set_frame(self, frame) -> None:
-        self.frame = frame
+    def watch_frame(self) -> None:
         self._dirty = True
-        self.refresh()
 
-    def set_setpoint(self, x_d: float, psi_d: float) -> None:
-        if (x_d, psi_d) != (self.x_d, self.psi_d):
-            self.x_d, self.psi_d = x_d, psi_d
-            self._dirty = True
-            self.refresh()
-
-    def toggle_alternatives(self) -> bool:
-        self.show_alternatives = not self.show_alternatives
+    def watch_wall_d(self) -> None:
         self._dirty = True
-        self.refresh()
-        return self.show_alternatives
+
+    def watch_show_alternatives(self) -> None:
+        self._dirty = True
 
     def on_resize(self, event) -> None:
         self._dirty = True
@@ -268,7 +263,7 @@ class SonarFan(Widget):
                 lab = f"{deg:+d}\u00b0" if deg else "0\u00b0"
                 text(max(int(r[0]) - 2, 0), int(c[0]) - len(lab) // 2, lab)
         # desired wall line
-        put(*wall_line_points(self.x_d, self.psi_d, geo), DESIRED)
+        put(*wall_line_points(*self.wall_d, geo), DESIRED)
         fix = f.fix if f is not None else None
         legend = []
         if fix is not None:
