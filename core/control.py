@@ -42,40 +42,9 @@ import numpy as np
 
 from core.fossen import (SONAR_LEVER_ARM, J1, coriolis_matrix, damping_matrix, restoring_forces,
                          rigid_body_mass, skew, wrap)
+from core.validate import bounded as _bounded, number as _number
 
 ACTUATED = (0, 1, 2, 5)  # rows/DOFs u, v, w, r of the 6-DOF model
-
-# --------------------------------------------------------------------------------------------
-# validation helpers
-
-
-def _number(key: str, value: Any) -> float:
-    """Coerce an operator value to a finite float or raise ValueError naming the key."""
-    if isinstance(value, bool):
-        raise ValueError(f"{key}: {value!r} is not a number")
-    if isinstance(value, str):
-        try:
-            value = float(value.strip())
-        except ValueError:
-            raise ValueError(f"{key}: {value!r} is not a number") from None
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{key}: {value!r} is not a number") from None
-    if not math.isfinite(v):
-        raise ValueError(f"{key}: {value!r} is not a finite number")
-    return v
-
-
-def _bounded(key: str, value: Any, lo: float, hi: float, lo_open: bool = False, unit: str = "") -> float:
-    v = _number(key, value)
-    ok = (v > lo if lo_open else v >= lo) and v <= hi
-    if not ok:
-        br = "(" if lo_open else "["
-        u = f" {unit}" if unit else ""
-        raise ValueError(f"{key}: {v:g} is out of bounds {br}{lo:g}, {hi:g}]{u}")
-    return v
-
 
 # --------------------------------------------------------------------------------------------
 # gains and setpoint

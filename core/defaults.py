@@ -15,6 +15,8 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
+from core.validate import number
+
 
 def defaults_path(explicit: str | os.PathLike | None = None) -> Path:
     """Where the defaults file lives (see the module docstring)."""
@@ -51,17 +53,21 @@ def load_defaults(path: str | os.PathLike) -> dict[str, dict[str, Any]]:
 def apply_defaults(config: Any, defaults: dict[str, dict[str, Any]], source: str = "defaults") -> Any:
     """An EngineConfig with the defaults' setpoint, gains and detector values applied.
 
-    Everything is validated before anything is applied; a bad value raises ValueError naming
-    ``source``, the table and the key.
+    Everything is validated before anything is applied (numbers must be numbers,
+    :mod:`core.validate`); a bad value raises ValueError naming ``source``, the table and the
+    key: ``defaults file d.toml: [gains] kx: '0.5' is not a number``.
     """
     sp, g, det = config.setpoint, config.gains, config.detector
+    table = "setpoint"
     try:
         for key, value in defaults.get("setpoint", {}).items():
-            sp = sp.with_key(key, value)
+            sp = sp.with_key(key, number(key, value))
+        table = "gains"
         if defaults.get("gains"):
-            g = g.replace(**defaults["gains"])
+            g = g.replace(**{k: number(k, v) for k, v in defaults["gains"].items()})
+        table = "detector"
         if defaults.get("detector"):
             det = det.replace(**defaults["detector"])
     except (ValueError, TypeError) as e:
-        raise ValueError(f"{source}: {e}") from None
+        raise ValueError(f"{source}: [{table}] {e}") from None
     return replace(config, setpoint=sp, gains=g, detector=det)

@@ -14,17 +14,19 @@ polled and reports no health)::
 
 Angles at this edge are degrees (``_deg``), everything else SI. Relative paths
 (``signing_key_file``, the GLF ``path``) are taken from the link file's folder. Errors name
-the file, the table and the key: ``link.toml: [dvl] baud: expected an integer, got 'fast'``.
+the file, the table and the key: ``link.toml: [dvl] baud: 'fast' is not an integer`` (the
+checks are :mod:`core.validate`'s).
 See docs/HARDWARE.md "Hardware link file" for a complete example.
 """
 from __future__ import annotations
 
 import dataclasses
-import math
 import tomllib
 import typing
 from dataclasses import dataclass
 from pathlib import Path
+
+from core.validate import bounded, choice, flag, integer, number, positive, text
 
 
 class LinkFileError(ValueError):
@@ -40,10 +42,10 @@ class DvlConfig:
     stale_s: float = 1.0
 
     def check(self) -> None:
-        _choice("format", self.format, ("pd0", "pd6"))
-        _positive("baud", self.baud)
-        _finite("mounting_deg", self.mounting_deg)
-        _positive("stale_s", self.stale_s)
+        choice("format", self.format, ("pd0", "pd6"))
+        positive("baud", self.baud)
+        number("mounting_deg", self.mounting_deg)
+        positive("stale_s", self.stale_s, "s")
 
 
 @dataclass(frozen=True, slots=True)
@@ -54,10 +56,9 @@ class GyroConfig:
     stale_s: float = 0.1
 
     def check(self) -> None:
-        _positive("baud", self.baud)
-        if self.sign not in (1.0, -1.0):
-            raise ValueError(f"sign: must be +1 or -1, got {self.sign!r}")
-        _positive("stale_s", self.stale_s)
+        positive("baud", self.baud)
+        choice("sign", self.sign, (1, -1))
+        positive("stale_s", self.stale_s, "s")
 
 
 @dataclass(frozen=True, slots=True)
@@ -73,18 +74,13 @@ class DepthConfig:
     stale_s: float = 0.5
 
     def check(self) -> None:
-        _positive("baud", self.baud)
-        if not 0 <= self.address <= 255:
-            raise ValueError(f"address: must be 0-255 (250 transparent), got {self.address}")
-        if not 900.0 <= self.rho <= 1100.0:
-            raise ValueError(f"rho: water density must be 900-1100 kg/m^3, got {self.rho}")
-        if not 0.5 <= self.p_atm_bar <= 1.2:
-            raise ValueError(f"p_atm_bar: surface pressure must be 0.5-1.2 bar, got {self.p_atm_bar}")
-        if not 0 < self.poll_hz <= 50:
-            raise ValueError(f"poll_hz: must be in (0, 50] Hz, got {self.poll_hz}")
-        if self.tob1_every < 0:
-            raise ValueError(f"tob1_every: must be >= 0, got {self.tob1_every}")
-        _positive("stale_s", self.stale_s)
+        positive("baud", self.baud)
+        integer("address", self.address, 0, 255)      # 250: transparent
+        bounded("rho", self.rho, 900.0, 1100.0, unit="kg/m^3")
+        bounded("p_atm_bar", self.p_atm_bar, 0.5, 1.2, unit="bar")
+        bounded("poll_hz", self.poll_hz, 0.0, 50.0, lo_open=True, unit="Hz")
+        integer("tob1_every", self.tob1_every, 0)
+        positive("stale_s", self.stale_s, "s")
 
 
 #: Oculus SimpleFire pingRate codes by rate in Hz (docs/PROTOCOLS.md §4.2).
@@ -106,23 +102,17 @@ class SonarConfig:
     stale_s: float = 2.0
 
     def check(self) -> None:
-        _choice("kind", self.kind, ("oculus", "glf"))
+        choice("kind", self.kind, ("oculus", "glf"))
         if self.kind == "oculus":
-            if not 1 <= self.port <= 65535:
-                raise ValueError(f"port: must be a TCP port 1-65535, got {self.port}")
-            if not 0.1 <= self.range_m <= 120.0:
-                raise ValueError(f"range_m: must be 0.1-120 m, got {self.range_m}")
-            if float(self.rate) not in OCULUS_PING_RATE:
-                raise ValueError(f"rate: Oculus ping rate must be one of 2, 5, 10, 15, 40 Hz, got {self.rate}")
-            if self.master_mode not in (1, 2):
-                raise ValueError(f"master_mode: 1 (LF wide) or 2 (HF narrow), got {self.master_mode}")
-            if not 0 <= self.gain_pct <= 100:
-                raise ValueError(f"gain_pct: must be 0-100, got {self.gain_pct}")
+            integer("port", self.port, 1, 65535)
+            bounded("range_m", self.range_m, 0.1, 120.0, unit="m")
+            choice("rate", self.rate, (2, 5, 10, 15, 40))   # Hz, the Oculus ping rates
+            choice("master_mode", self.master_mode, (1, 2))  # 1: LF wide, 2: HF narrow
+            bounded("gain_pct", self.gain_pct, 0.0, 100.0, unit="%")
         elif not self.path:
             raise ValueError("path: missing (required for kind = \"glf\")")
-        if not 0 <= self.latency_s <= 2.0:
-            raise ValueError(f"latency_s: must be 0-2 s, got {self.latency_s}")
-        _positive("stale_s", self.stale_s)
+        bounded("latency_s", self.latency_s, 0.0, 2.0, unit="s")
+        positive("stale_s", self.stale_s, "s")
 
 
 @dataclass(frozen=True, slots=True)
@@ -145,21 +135,18 @@ class AutopilotConfig:
     mode: str = "MANUAL"
 
     def check(self) -> None:
-        _choice("mode", self.mode, ("MANUAL", "STABILIZE", "ALT_HOLD", "POSHOLD", ""))
+        choice("mode", self.mode, ("MANUAL", "STABILIZE", "ALT_HOLD", "POSHOLD", ""))
         for k in ("sysid", "compid", "target_system", "target_component"):
-            v = getattr(self, k)
-            if not 1 <= v <= 255:
-                raise ValueError(f"{k}: must be 1-255, got {v}")
+            integer(k, getattr(self, k), 1, 255)
         for k in ("X_full", "Y_full", "Z_full", "N_full"):
-            _positive(k, getattr(self, k))
-        if self.manual_hz < 10:
-            raise ValueError(f"manual_hz: must be >= 10 Hz, got {self.manual_hz}")
-        _positive("ack_timeout_s", self.ack_timeout_s)
+            positive(k, getattr(self, k))
+        bounded("manual_hz", self.manual_hz, 10.0, float("inf"), unit="Hz", hi_open=True)
+        positive("ack_timeout_s", self.ack_timeout_s, "s")
         if not (self.url.startswith(("udpin:", "udpout:", "udp:", "tcp:", "tcpin:", "/", "serial:"))
                 or self.url.upper().startswith("COM")):
             raise ValueError(f"url: expected a pymavlink connection string like "
                              f"'udpin:127.0.0.1:14550' or a serial device path, got {self.url!r}")
-        _positive("baud", self.baud)
+        positive("baud", self.baud)
 
 
 TABLES = {"dvl": DvlConfig, "gyro": GyroConfig, "depth": DepthConfig, "sonar": SonarConfig,
@@ -181,38 +168,8 @@ class LinkFile:
         return [k for k in TABLES if getattr(self, k) is not None]
 
 
-def _choice(key, v, options):
-    if v not in options:
-        raise ValueError(f"{key}: must be one of {', '.join(repr(o) for o in options)}, got {v!r}")
-
-
-def _positive(key, v):
-    if not (math.isfinite(v) and v > 0):
-        raise ValueError(f"{key}: must be > 0, got {v!r}")
-
-
-def _finite(key, v):
-    if not math.isfinite(v):
-        raise ValueError(f"{key}: must be finite, got {v!r}")
-
-
-_TYPE_NAMES = {str: "a string", int: "an integer", float: "a number", bool: "true or false"}
-
-
-def _coerce(key: str, value, typ):
-    if typ is bool:
-        if isinstance(value, bool):
-            return value
-    elif typ is int:
-        if isinstance(value, int) and not isinstance(value, bool):
-            return value
-    elif typ is float:
-        if isinstance(value, (int, float)) and not isinstance(value, bool):
-            return float(value)
-    elif typ is str:
-        if isinstance(value, str):
-            return value
-    raise ValueError(f"{key}: expected {_TYPE_NAMES[typ]}, got {value!r}")
+#: the validator of each field type (core.validate); an int field takes a whole number
+_BY_TYPE = {bool: flag, int: integer, float: number, str: text}
 
 
 def _build(cls, table: str, data, where: str):
@@ -227,7 +184,7 @@ def _build(cls, table: str, data, where: str):
                 raise ValueError(f"unknown key {k!r} (expected one of: {', '.join(names)})")
         for f in dataclasses.fields(cls):
             if f.name in data:
-                kw[f.name] = _coerce(f.name, data[f.name], hints[f.name])
+                kw[f.name] = _BY_TYPE[hints[f.name]](f.name, data[f.name])
             elif f.default is dataclasses.MISSING:
                 raise ValueError(f"{f.name}: missing (required)")
         cfg = cls(**kw)

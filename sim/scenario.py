@@ -39,7 +39,8 @@ from typing import Any
 
 import numpy as np
 
-from core.control import GAIN_BOUNDS, SETPOINT_BOUNDS, Gains, NominalModel, Setpoint, _bounded
+from core.control import GAIN_BOUNDS, SETPOINT_BOUNDS, Gains, NominalModel, Setpoint
+from core.validate import bounded, integer, number
 
 LEVER_X = 0.35
 WALL_HALF_LENGTH_M = 15.0
@@ -153,14 +154,17 @@ def _err(src: str, table: str, key: str | None, msg: str) -> ScenarioError:
     return ScenarioError(f"{src}: {where}: {msg}")
 
 
+def _located(src: str, table: str, exc: ValueError) -> ScenarioError:
+    """A validator's error (``key: why``, :mod:`core.validate`) with the file and table."""
+    return ScenarioError(f"{src}: [{table}] {exc}")
+
+
 def _num(src: str, table: str, key: str, v: Any, lo: float, hi: float, lo_open: bool = False,
          unit: str = "") -> float:
-    if isinstance(v, bool) or not isinstance(v, (int, float)):
-        raise _err(src, table, key, f"{v!r} is not a number")
     try:
-        return _bounded(key, v, lo, hi, lo_open, unit)
+        return bounded(key, v, lo, hi, lo_open, unit)
     except ValueError as exc:
-        raise _err(src, table, key, str(exc).split(": ", 1)[1]) from None
+        raise _located(src, table, exc) from None
 
 
 def parse_scenario(text: str, name: str, source: str) -> Scenario:
@@ -187,10 +191,10 @@ def parse_scenario(text: str, name: str, source: str) -> Scenario:
     run = data.get("run", {})
     dur = _num(source, "run", "duration_s", run.get("duration_s", 120.0), 0.0, 36000.0, True, "s")
     kw["duration_s"] = dur
-    seed = run.get("seed", 1)
-    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-        raise _err(source, "run", "seed", f"{seed!r} is not a non-negative integer")
-    kw["seed"] = seed
+    try:
+        kw["seed"] = integer("seed", run.get("seed", 1), 0)
+    except ValueError as exc:
+        raise _located(source, "run", exc) from None
     settle = _num(source, "run", "settle_s", run.get("settle_s", min(40.0, dur / 3.0)), 0.0, dur, unit="s")
     if settle >= dur:
         raise _err(source, "run", "settle_s", f"{settle:g} s must be less than duration_s {dur:g} s")
@@ -198,21 +202,17 @@ def parse_scenario(text: str, name: str, source: str) -> Scenario:
 
     sp = Setpoint()
     for k, v in data.get("setpoint", {}).items():
-        if isinstance(v, bool) or not isinstance(v, (int, float)):
-            raise _err(source, "setpoint", k, f"{v!r} is not a number")
         try:
-            sp = sp.with_key(k, v)
+            sp = sp.with_key(k, number(k, v))
         except ValueError as exc:
-            raise _err(source, "setpoint", k, str(exc).split(": ", 1)[1]) from None
+            raise _located(source, "setpoint", exc) from None
     kw["setpoint"] = sp
     g = Gains()
     for k, v in data.get("gains", {}).items():
-        if isinstance(v, bool) or not isinstance(v, (int, float)):
-            raise _err(source, "gains", k, f"{v!r} is not a number")
         try:
-            g = g.replace(**{k: v})
+            g = g.replace(**{k: number(k, v)})
         except ValueError as exc:
-            raise _err(source, "gains", k, str(exc).split(": ", 1)[1]) from None
+            raise _located(source, "gains", exc) from None
     kw["gains"] = g
 
     ini = data.get("initial", {})
@@ -260,18 +260,16 @@ def parse_scenario(text: str, name: str, source: str) -> Scenario:
             raise _err(source, tbl, None, "changes nothing (give setpoint or gain keys)")
         sp2, g2 = sp, g
         for k, v in vals.items():
-            if isinstance(v, bool) or not isinstance(v, (int, float)):
-                raise _err(source, tbl, k, f"{v!r} is not a number")
             try:
                 if k in SETPOINT_BOUNDS:
-                    sp2 = sp2.with_key(k, v)
+                    sp2 = sp2.with_key(k, number(k, v))
                 elif k in GAIN_BOUNDS:
-                    g2 = g2.replace(**{k: v})
+                    g2 = g2.replace(**{k: number(k, v)})
                 else:
                     known = ", ".join(list(SETPOINT_BOUNDS) + list(GAIN_BOUNDS))
                     raise ValueError(f"{k}: unknown key; known: t_s, {known}")
             except ValueError as exc:
-                raise _err(source, tbl, k, str(exc).split(": ", 1)[1]) from None
+                raise _located(source, tbl, exc) from None
         items.append(ScheduleItem(t_s, vals))
     kw["schedule"] = tuple(sorted(items, key=lambda it: it.t_s))
     return Scenario(name=name, source=source, **kw)

@@ -409,23 +409,27 @@ def test_config_update_is_atomic_when_one_of_several_changes_is_bad():
     with pytest.raises(ValueError, match=r"smooth_px: 4 is not allowed"):
         det.update(threshold=120, smooth_px=4)
     assert det.config.threshold == 115.0 and det.config.smooth_px == 7
-    new = det.update(threshold="120", ransac_iters=50.0)
+    new = det.update(threshold=120, ransac_iters=50.0)
     assert new is det.config and det.config.threshold == 120.0 and det.config.ransac_iters == 50
 
 
 @pytest.mark.parametrize("key, value, message", [
-    ("threshold", 300, r"threshold: 300 is out of range, allowed \[0, 255\]"),
-    ("min_range_m", -1, r"min_range_m: -1 is out of range, allowed \[0, 100\] m"),
-    ("max_range_m", 0.2, r"max_range_m: 0.2 is out of range, allowed \(0.6, 1000\] m"),
-    ("beam_limit_deg", 0, r"beam_limit_deg: 0 is out of range, allowed \(0, 90\] deg"),
-    ("ransac_tol_m", 0, r"ransac_tol_m: 0 is out of range"),
+    ("threshold", 300, r"threshold: 300 is out of bounds \[0, 255\]"),
+    ("min_range_m", -1, r"min_range_m: -1 is out of bounds \[0, 100\] m"),
+    ("max_range_m", 0.2, r"max_range_m: 0.2 is out of bounds \(0.6, 1000\] m"),
+    ("beam_limit_deg", 0, r"beam_limit_deg: 0 is out of bounds \(0, 90\] deg"),
+    ("ransac_tol_m", 0, r"ransac_tol_m: 0 is out of bounds \(0, 5\] m"),
     ("ransac_iters", 2.5, r"ransac_iters: 2.5 is not an integer"),
-    ("min_inliers", 1, r"min_inliers: 1 is out of range, allowed \[2, 100000\]"),
-    ("min_inlier_ratio", 1.5, r"min_inlier_ratio: 1.5 is out of range, allowed \[0, 1\]"),
-    ("fit", "median", r"fit: 'median' is not one of \('ransac', 'lsq', 'hough'\)"),
+    ("min_inliers", 1, r"min_inliers: 1 is out of bounds \[2, 100000\]"),
+    ("min_inlier_ratio", 1.5, r"min_inlier_ratio: 1.5 is out of bounds \[0, 1\]"),
+    ("fit", "median", r"fit: 'median' is not one of 'ransac', 'lsq', 'hough'"),
     ("smooth_mode", "3d", r"smooth_mode: '3d' is not one of"),
-    ("max_jump_psi_deg", 200, r"max_jump_psi_deg: 200 is out of range"),
+    ("max_jump_psi_deg", 200, r"max_jump_psi_deg: 200 is out of bounds \(0, 180\] deg"),
     ("threshold", True, r"threshold: True is not a number"),
+    ("threshold", "120", r"threshold: '120' is not a number"),
+    ("min_range_m", float("nan"), r"min_range_m: nan is not a finite number"),
+    ("max_jump_x_m", float("inf"), r"max_jump_x_m: inf is not a finite number"),
+    ("seed", -1, r"seed: -1 is out of bounds \[0, 9223372036854775807\]"),
     ("nonsense", 1, r"unknown detector key\(s\) \['nonsense'\]"),
 ])
 def test_config_bad_value_names_field_and_range(key, value, message):

@@ -170,7 +170,9 @@ def test_set_commands_ack_what_was_applied_and_reject_bad_values_whole():
     assert eng.follower.gains.kx == 0.8
     bad = eng.command({"op": "set", "key": "x_d", "value": "abc"})
     assert bad == {"ok": False, "op": "set", "key": "x_d", "error": "x_d: 'abc' is not a number"}
-    ack = eng.command({"op": "set", "key": "psi_d_deg", "value": "5"})
+    bad = eng.command({"op": "set", "key": "x_d", "value": "3.1"})  # numbers are numbers
+    assert bad == {"ok": False, "op": "set", "key": "x_d", "error": "x_d: '3.1' is not a number"}
+    ack = eng.command({"op": "set", "key": "psi_d_deg", "value": 5})
     assert ack["ok"] and ack["applied"] == pytest.approx(5.0)
     assert eng.follower.setpoint.psi_d == pytest.approx(math.radians(5.0))
     # several at once: one bad value -> nothing applied

@@ -79,20 +79,26 @@ def test_readme_example_is_a_valid_link_file():
 
 
 @pytest.mark.parametrize("edit, message", [
-    (('baud = 115200', 'baud = "fast"'), r"\[dvl\] baud: expected an integer, got 'fast'"),
-    (('format = "pd0"', 'format = "pd4"'), r"\[dvl\] format: must be one of 'pd0', 'pd6', got 'pd4'"),
-    (('sign = -1', 'sign = 0.5'), r"\[gyro\] sign: must be \+1 or -1, got 0.5"),
-    (('echo = true', 'echo = 1'), r"\[depth\] echo: expected true or false, got 1"),
-    (('rho = 1000.0', 'rho = 10.0'), r"\[depth\] rho: water density must be 900-1100"),
-    (('poll_hz = 10', 'poll_hz = 0'), r"\[depth\] poll_hz: must be in \(0, 50\] Hz, got 0.0"),
-    (('rate = 2', 'rate = 3'), r"\[sonar\] rate: Oculus ping rate must be one of 2, 5, 10, 15, 40 Hz, got 3.0"),
-    (('kind = "oculus"', 'kind = "gemini"'), r"\[sonar\] kind: must be one of 'oculus', 'glf'"),
-    (('N_full = 8.0', 'N_full = -8.0'), r"\[autopilot\] N_full: must be > 0, got -8.0"),
-    (('target_system = 1', 'target_system = 0'), r"\[autopilot\] target_system: must be 1-255, got 0"),
+    (('baud = 115200', 'baud = "fast"'), r"\[dvl\] baud: 'fast' is not an integer"),
+    (('format = "pd0"', 'format = "pd4"'), r"\[dvl\] format: 'pd4' is not one of 'pd0', 'pd6'"),
+    (('sign = -1', 'sign = 0.5'), r"\[gyro\] sign: 0.5 is not one of 1, -1"),
+    (('echo = true', 'echo = 1'), r"\[depth\] echo: 1 is not true or false"),
+    (('rho = 1000.0', 'rho = 10.0'), r"\[depth\] rho: 10 is out of bounds \[900, 1100\] kg/m\^3"),
+    (('poll_hz = 10', 'poll_hz = 0'), r"\[depth\] poll_hz: 0 is out of bounds \(0, 50\] Hz"),
+    (('rate = 2', 'rate = 3'), r"\[sonar\] rate: 3.0 is not one of 2, 5, 10, 15, 40"),
+    (('kind = "oculus"', 'kind = "gemini"'), r"\[sonar\] kind: 'gemini' is not one of 'oculus', 'glf'"),
+    (('N_full = 8.0', 'N_full = -8.0'), r"\[autopilot\] N_full: -8 is not > 0"),
+    (('target_system = 1', 'target_system = 0'), r"\[autopilot\] target_system: 0 is out of bounds \[1, 255\]"),
     (('mounting_deg = 45.0', 'mounting = 45.0'), r"\[dvl\] unknown key 'mounting' \(expected one of: port, format"),
     (('url = "udpin:0.0.0.0:14550"', ''), r"\[autopilot\] url: missing \(required\)"),
     (('[gyro]', '[fog]'), r"unknown table \[fog\]"),
     (('url = "udpin:0.0.0.0:14550"', 'url = "14550"'), r"\[autopilot\] url: expected a pymavlink connection string"),
+    (('rho = 1000.0', 'rho = nan'), r"\[depth\] rho: nan is not a finite number"),
+    (('poll_hz = 10', 'poll_hz = "10"'), r"\[depth\] poll_hz: '10' is not a number"),
+    (('p_atm_bar = 1.0132', 'p_atm_bar = -5'), r"\[depth\] p_atm_bar: -5 is out of bounds \[0.5, 1.2\] bar"),
+    (('N_full = 8.0', 'N_full = inf'), r"\[autopilot\] N_full: inf is not a finite number"),
+    (('baud = 115200', 'baud = 1.5'), r"\[dvl\] baud: 1.5 is not an integer"),
+    (('baud = 115200', 'baud = true'), r"\[dvl\] baud: True is not an integer"),
 ])
 def test_bad_values_rejected_naming_file_table_and_key(tmp_path, edit, message):
     old, new = edit

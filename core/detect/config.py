@@ -5,46 +5,16 @@ import math
 from dataclasses import dataclass, fields, replace as _dc_replace
 from typing import Any
 
+from core.validate import ParameterError, bounded, choice, integer
+
 FITS = ("ransac", "lsq", "hough")
 SMOOTH_MODES = ("2d", "range")
 
 
-def _number(name: str, value: Any) -> float:
-    """Coerce a config value to float or raise ValueError naming the field."""
-    if isinstance(value, bool):
-        raise ValueError(f"{name}: {value!r} is not a number")
-    if isinstance(value, str):
-        try:
-            value = float(value)
-        except ValueError:
-            raise ValueError(f"{name}: {value!r} is not a number") from None
-    try:
-        out = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name}: {value!r} is not a number") from None
-    if math.isnan(out):
-        raise ValueError(f"{name}: NaN is not allowed")
-    return out
-
-
-def _integer(name: str, value: Any) -> int:
-    out = _number(name, value)
-    if not math.isfinite(out) or out != int(out):
-        raise ValueError(f"{name}: {value!r} is not an integer")
-    return int(out)
-
-
-def _in_range(name: str, v: float, lo: float, hi: float, *, lo_open: bool = False,
-              unit: str = "") -> None:
-    ok = (v > lo if lo_open else v >= lo) and v <= hi
-    if not ok:
-        lb = "(" if lo_open else "["
-        raise ValueError(f"{name}: {v:g} is out of range, allowed {lb}{lo:g}, {hi:g}]{unit}")
-
-
 @dataclass(frozen=True, slots=True)
 class DetectorConfig:
-    """Wall-detector parameters (validated; bad values raise ValueError naming the field).
+    """Wall-detector parameters (validated by :mod:`core.validate`; a bad value raises its
+    ParameterError, a ValueError, naming the field).
 
     Attributes
     ----------
@@ -73,7 +43,7 @@ class DetectorConfig:
     fit : {"ransac", "lsq", "hough"}, default "ransac"
         Which fit gives the fix's x, psi (the other two go to ``WallFix.alternatives``).
     max_jump_x_m : float, default 0.5
-        Reject a fix whose distance differs from the prediction by more, (0, inf] m.
+        Reject a fix whose distance differs from the prediction by more, (0, inf) m.
     max_jump_psi_deg : float, default 15
         Reject a fix whose angle differs from the prediction by more, (0, 180] deg.
     reacquire_frames : int, default 3
@@ -103,53 +73,32 @@ class DetectorConfig:
 
     def __post_init__(self) -> None:
         set_ = object.__setattr__
-        k = _integer("smooth_px", self.smooth_px)
+        k = integer("smooth_px", self.smooth_px)
         if k != 0 and (k < 3 or k > 31 or k % 2 == 0):
-            raise ValueError(f"smooth_px: {k} is not allowed, use 0 (none) or an odd size "
-                             "in [3, 31]")
+            raise ParameterError(f"smooth_px: {k} is not allowed, use 0 (none) or an odd size "
+                                 "in [3, 31]")
         set_(self, "smooth_px", k)
-        if self.smooth_mode not in SMOOTH_MODES:
-            raise ValueError(f"smooth_mode: {self.smooth_mode!r} is not one of {SMOOTH_MODES}")
-        v = _number("threshold", self.threshold)
-        _in_range("threshold", v, 0.0, 255.0)
-        set_(self, "threshold", v)
-        v = _number("min_range_m", self.min_range_m)
-        _in_range("min_range_m", v, 0.0, 100.0, unit=" m")
-        set_(self, "min_range_m", v)
+        choice("smooth_mode", self.smooth_mode, SMOOTH_MODES)
+        set_(self, "threshold", bounded("threshold", self.threshold, 0.0, 255.0))
+        set_(self, "min_range_m", bounded("min_range_m", self.min_range_m, 0.0, 100.0, unit="m"))
         if self.max_range_m is not None:
-            v = _number("max_range_m", self.max_range_m)
-            _in_range("max_range_m", v, self.min_range_m, 1000.0, lo_open=True, unit=" m")
-            set_(self, "max_range_m", v)
+            set_(self, "max_range_m", bounded("max_range_m", self.max_range_m, self.min_range_m,
+                                              1000.0, lo_open=True, unit="m"))
         if self.beam_limit_deg is not None:
-            v = _number("beam_limit_deg", self.beam_limit_deg)
-            _in_range("beam_limit_deg", v, 0.0, 90.0, lo_open=True, unit=" deg")
-            set_(self, "beam_limit_deg", v)
-        v = _number("ransac_tol_m", self.ransac_tol_m)
-        _in_range("ransac_tol_m", v, 0.0, 5.0, lo_open=True, unit=" m")
-        set_(self, "ransac_tol_m", v)
-        n = _integer("ransac_iters", self.ransac_iters)
-        _in_range("ransac_iters", n, 1, 10000)
-        set_(self, "ransac_iters", n)
-        n = _integer("min_inliers", self.min_inliers)
-        _in_range("min_inliers", n, 2, 100000)
-        set_(self, "min_inliers", n)
-        v = _number("min_inlier_ratio", self.min_inlier_ratio)
-        _in_range("min_inlier_ratio", v, 0.0, 1.0)
-        set_(self, "min_inlier_ratio", v)
-        if self.fit not in FITS:
-            raise ValueError(f"fit: {self.fit!r} is not one of {FITS}")
-        v = _number("max_jump_x_m", self.max_jump_x_m)
-        _in_range("max_jump_x_m", v, 0.0, math.inf, lo_open=True, unit=" m")
-        set_(self, "max_jump_x_m", v)
-        v = _number("max_jump_psi_deg", self.max_jump_psi_deg)
-        _in_range("max_jump_psi_deg", v, 0.0, 180.0, lo_open=True, unit=" deg")
-        set_(self, "max_jump_psi_deg", v)
-        n = _integer("reacquire_frames", self.reacquire_frames)
-        _in_range("reacquire_frames", n, 0, 1000)
-        set_(self, "reacquire_frames", n)
-        n = _integer("seed", self.seed)
-        _in_range("seed", n, 0, 2**63 - 1)
-        set_(self, "seed", n)
+            set_(self, "beam_limit_deg", bounded("beam_limit_deg", self.beam_limit_deg, 0.0, 90.0,
+                                                 lo_open=True, unit="deg"))
+        set_(self, "ransac_tol_m", bounded("ransac_tol_m", self.ransac_tol_m, 0.0, 5.0,
+                                           lo_open=True, unit="m"))
+        set_(self, "ransac_iters", integer("ransac_iters", self.ransac_iters, 1, 10000))
+        set_(self, "min_inliers", integer("min_inliers", self.min_inliers, 2, 100000))
+        set_(self, "min_inlier_ratio", bounded("min_inlier_ratio", self.min_inlier_ratio, 0.0, 1.0))
+        choice("fit", self.fit, FITS)
+        set_(self, "max_jump_x_m", bounded("max_jump_x_m", self.max_jump_x_m, 0.0, math.inf,
+                                           lo_open=True, unit="m", hi_open=True))
+        set_(self, "max_jump_psi_deg", bounded("max_jump_psi_deg", self.max_jump_psi_deg, 0.0,
+                                               180.0, lo_open=True, unit="deg"))
+        set_(self, "reacquire_frames", integer("reacquire_frames", self.reacquire_frames, 0, 1000))
+        set_(self, "seed", integer("seed", self.seed, 0, 2**63 - 1))
 
     def replace(self, **changes: Any) -> "DetectorConfig":
         """A validated copy with ``changes`` applied; raises ValueError and changes nothing
@@ -157,7 +106,7 @@ class DetectorConfig:
         known = {f.name for f in fields(self)}
         unknown = sorted(set(changes) - known)
         if unknown:
-            raise ValueError(f"unknown detector key(s) {unknown}; known: {sorted(known)}")
+            raise ParameterError(f"unknown detector key(s) {unknown}; known: {sorted(known)}")
         return _dc_replace(self, **changes)
 
     def as_dict(self) -> dict[str, Any]:

@@ -1,0 +1,113 @@
+"""Validators of operator parameters and file values: the one home of every check.
+
+Each validator takes the key (the name the operator or the file used) and the value, and
+returns the value in its canonical type or raises :class:`ParameterError` with a one-line
+message that starts with the key: ``x_d: '3.1' is not a number``,
+``kx: 7 is out of bounds (0, 5]``. Files wrap that message with the file and table
+(``scenario.toml: [gains] kx: ...``), see :func:`core.linkfile.load_linkfile`,
+:func:`sim.scenario.load_scenario`, :func:`core.defaults.apply_defaults`.
+
+Numbers are real numbers: ``int`` or ``float`` (numpy's too), finite; a bool or a string is
+refused. Text typed at an edge (a console entry, a command-line flag) is converted by
+:func:`parse_number` first, which is the only place a string becomes a number.
+"""
+from __future__ import annotations
+
+import math
+from typing import Any, Iterable
+
+import numpy as np
+
+_REAL = (int, float, np.integer, np.floating)
+_BOOL = (bool, np.bool_)
+
+
+class ParameterError(ValueError):
+    """A value that cannot be used; the message names the key and says why."""
+
+
+def number(key: str, value: Any) -> float:
+    """A finite real number as float (not a bool, not a string, not NaN or inf)."""
+    if isinstance(value, _BOOL) or not isinstance(value, _REAL):
+        raise ParameterError(f"{key}: {value!r} is not a number")
+    v = float(value)
+    if not math.isfinite(v):
+        raise ParameterError(f"{key}: {value!r} is not a finite number")
+    return v
+
+
+def _bounds_text(lo: float, hi: float, lo_open: bool, hi_open: bool, unit: str) -> str:
+    u = f" {unit.strip()}" if unit.strip() else ""
+    return f"{'(' if lo_open else '['}{lo:g}, {hi:g}{')' if hi_open else ']'}{u}"
+
+
+def bounded(key: str, value: Any, lo: float, hi: float, lo_open: bool = False, unit: str = "",
+            *, hi_open: bool = False) -> float:
+    """A finite number in ``[lo, hi]``; ``lo_open`` / ``hi_open`` exclude that end.
+
+    Message: ``key: v is out of bounds [lo, hi] unit`` (``(`` / ``)`` for an open end).
+    """
+    v = number(key, value)
+    ok = (v > lo if lo_open else v >= lo) and (v < hi if hi_open else v <= hi)
+    if not ok:
+        raise ParameterError(f"{key}: {v:g} is out of bounds "
+                             f"{_bounds_text(lo, hi, lo_open, hi_open, unit)}")
+    return v
+
+
+def positive(key: str, value: Any, unit: str = "") -> float:
+    """A finite number > 0."""
+    v = number(key, value)
+    if not v > 0.0:
+        u = f" {unit.strip()}" if unit.strip() else ""
+        raise ParameterError(f"{key}: {v:g} is not > 0{u}")
+    return v
+
+
+def integer(key: str, value: Any, lo: int | None = None, hi: int | None = None) -> int:
+    """A whole number (an int, or a float with no fraction) in ``[lo, hi]`` when given."""
+    if isinstance(value, _BOOL) or not isinstance(value, _REAL):
+        raise ParameterError(f"{key}: {value!r} is not an integer")
+    v = number(key, value)
+    if v != int(v):
+        raise ParameterError(f"{key}: {value!r} is not an integer")
+    n = int(value) if isinstance(value, (int, np.integer)) else int(v)
+    if (lo is not None and n < lo) or (hi is not None and n > hi):
+        lo_t = "-inf" if lo is None else f"{lo:d}"
+        hi_t = "inf" if hi is None else f"{hi:d}"
+        raise ParameterError(f"{key}: {n} is out of bounds [{lo_t}, {hi_t}]")
+    return n
+
+
+def flag(key: str, value: Any) -> bool:
+    """A bool (true or false; not 0 or 1)."""
+    if not isinstance(value, _BOOL):
+        raise ParameterError(f"{key}: {value!r} is not true or false")
+    return bool(value)
+
+
+def text(key: str, value: Any) -> str:
+    """A string."""
+    if not isinstance(value, str):
+        raise ParameterError(f"{key}: {value!r} is not a string")
+    return value
+
+
+def choice(key: str, value: Any, options: Iterable[Any]) -> Any:
+    """One of ``options`` (compared with ``==``, so 2 and 2.0 are the same number)."""
+    opts = tuple(options)
+    if isinstance(value, _BOOL) or value not in opts:
+        raise ParameterError(f"{key}: {value!r} is not one of {', '.join(repr(o) for o in opts)}")
+    return value
+
+
+def parse_number(key: str, value: Any) -> float:
+    """A number typed as text at an edge (console entry, flag): a string is converted
+    (surrounding blanks ignored), anything else must already be a number; then as
+    :func:`number`."""
+    if isinstance(value, str):
+        try:
+            value = float(value.strip())
+        except ValueError:
+            raise ParameterError(f"{key}: {value!r} is not a number") from None
+    return number(key, value)
