@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import math
 
-from core.control import wrap
+from core.fossen import wrap
 from core.detect.config import DetectorConfig
 
 
