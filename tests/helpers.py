@@ -2,6 +2,7 @@
 ``tests/`` on ``sys.path``)."""
 from __future__ import annotations
 
+import threading
 import time
 
 
@@ -14,3 +15,33 @@ def wait_for(pred, timeout: float = 3.0, step: float = 0.01) -> bool:
             return True
         time.sleep(step)
     return bool(pred())
+
+
+class FakeClock:
+    """A monotonic clock the test moves by hand: pass it where the code under test takes
+    ``clock=time.monotonic``, so timeouts are judged on this clock and not on how fast the
+    machine happens to run the threads. Thread safe; never goes back."""
+
+    def __init__(self, t: float = 1000.0) -> None:
+        self._t = float(t)
+        self._lock = threading.Lock()
+
+    def __call__(self) -> float:
+        with self._lock:
+            return self._t
+
+    def set(self, t: float) -> float:
+        """Move the clock to ``t`` s (>= now); returns it."""
+        with self._lock:
+            if t < self._t:
+                raise ValueError(f"FakeClock: {t} is before now ({self._t}): a monotonic clock does not go back")
+            self._t = float(t)
+            return self._t
+
+    def advance(self, dt: float) -> float:
+        """Move the clock on by ``dt`` s (>= 0); returns the new time."""
+        if dt < 0:
+            raise ValueError(f"FakeClock: cannot advance by {dt} s")
+        with self._lock:
+            self._t += float(dt)
+            return self._t

@@ -16,6 +16,7 @@ from core.protocols.dsp3000 import encode_dsp3000
 from core.protocols.pd0 import iter_pd0
 from sim.virtual import PtyDevice
 
+from helpers import FakeClock
 from helpers import wait_for as _wait_for
 
 
@@ -85,11 +86,13 @@ def test_gyro_silent_device_goes_stale_without_crash(gyro_pair):
         dev.write(encode_dsp3000(0.1))
         time.sleep(0.01)
     assert wait_for(lambda: drv.records >= 20)
-    h = drv.health_at(time.monotonic())
+    t_last = drv.health.last_t  # the last record's arrival stamp
+    h = drv.health_at(t_last + 0.05)
     assert not h.stale and h.connected and h.age_s < 0.1
-    time.sleep(0.25)  # silent, still plugged in
-    h = drv.health_at(time.monotonic())
-    assert h.stale and h.connected and h.age_s >= 0.25
+    h = drv.health_at(t_last + 0.25)  # silent, still plugged in
+    assert h.stale and h.connected and h.age_s == pytest.approx(0.25)
+    assert wait_for(lambda: drv.health_at(time.monotonic()).stale, 1.0)  # and so it reads, live
+    assert drv.health.last_t == t_last and drv.port.connected
     dev.write(encode_dsp3000(0.2))
     assert wait_for(lambda: not drv.health_at(time.monotonic()).stale, 1.0)
 
@@ -190,11 +193,12 @@ def test_keller_init_then_polls_at_rate_and_converts_depth(tmp_path, echo):
                             poll_hz=20.0, tob1_every=5)
     try:
         assert wait_for(lambda: drv.health.count >= 2, 2.0)
-        n0, t0 = drv.health.count, time.monotonic()
-        time.sleep(1.0)
-        rate = (drv.health.count - n0) / (time.monotonic() - t0)
+        drv.drain()
+        got = []
+        assert wait_for(lambda: got.extend(drv.drain()) or len(got) >= 21, 3.0)
+        rate = 20 / (got[20].t - got[0].t)  # on the replies' arrival stamps
         assert 17.0 <= rate <= 21.0, rate  # 20 Hz polls, each waiting for its reply
-        s = drv.drain()
+        s = got
         # f32 on the wire: 1.08675 bar to ~1e-7 bar, i.e. ~1 micrometre of depth
         assert s[-1].z == pytest.approx(depth_from_pressure(1.08675, 1.01325, 1000.0), abs=2e-6)
         assert s[-1].z == pytest.approx(0.7495, abs=1e-3)
@@ -235,7 +239,7 @@ def test_keller_stat_error_bit_rejects_sample_and_silent_slave_goes_stale(tmp_pa
         slave.stat = 0
         assert wait_for(lambda: drv.health.count >= 3, 2.0)
         slave.close()  # the transmitter stops answering; the line stays up
-        time.sleep(0.5)
+        assert wait_for(lambda: drv.health_at(time.monotonic()).stale and drv.timeouts >= 3, 2.0)
         h = drv.health_at(time.monotonic())
         assert h.stale and h.connected and drv.timeouts >= 3
         assert "no reply" in h.detail
@@ -309,19 +313,18 @@ def test_oculus_client_fires_then_decodes_real_capture_split_with_garbage(data_d
         rng = np.random.default_rng(3)
         cuts = np.sort(rng.choice(np.arange(1, len(raw)), 40, replace=False))
         pieces = [raw[a:b] for a, b in zip(np.r_[0, cuts], np.r_[cuts, len(raw)])]
-        got["t_sent"] = []
         for i, p in enumerate(pieces):
             c.sendall(p)
             if i == 20:
                 c.sendall(b"\x53\x4f\x00garbage")  # a false sync between messages' bytes
             time.sleep(0.002)
-        got["t_sent"] = time.monotonic()
         time.sleep(0.5)
         c.close()
 
     th = threading.Thread(target=serve, daemon=True)
     th.start()
-    cli = OculusClient("127.0.0.1", port, range_m=8.0, rate=2.0, latency_s=0.25)
+    clock = FakeClock(500.0)  # arrival stamps on a clock that stands still
+    cli = OculusClient("127.0.0.1", port, range_m=8.0, rate=2.0, latency_s=0.25, clock=clock)
     try:
         assert wait_for(lambda: cli.frames >= 2, 3.0)
         fire = decode_simple_fire(got["fire"])
@@ -334,7 +337,7 @@ def test_oculus_client_fires_then_decodes_real_capture_split_with_garbage(data_d
         assert (f.n_bins, f.n_beams) == (703, 256) and f.source == "oculus"
         assert f.bin_m == pytest.approx(0.002842, abs=2e-6)
         assert np.degrees(f.bearings[0]) == pytest.approx(-30.0, abs=0.01)
-        assert f.t <= got["t_sent"] - 0.25 + 0.05  # stamped arrival minus the latency
+        assert all(fr.t == 500.0 - 0.25 for fr in frames)  # stamped arrival minus the latency
     finally:
         cli.close()
         srv.close()
@@ -346,13 +349,11 @@ def test_oculus_client_against_virtual_head_honours_range_and_rate_and_reconnect
     try:
         assert wait_for(lambda: head.fires >= 1, 3.0)
         assert head.range_m == 4.0 and head.rate_hz == 5.0
-        t_end = time.monotonic() + 1.5
-        while time.monotonic() < t_end:  # frames captured at 20 Hz; the head decimates to 5 Hz
-            head.serve(synthetic_frame(t=time.monotonic()))
-            time.sleep(0.05)
-        time.sleep(0.1)
+        # 1.5 s of frames captured at 20 Hz; the head decimates on capture time to 5 Hz
+        served = sum(head.serve(synthetic_frame(t=100.0 + 0.05 * k)) for k in range(30))
+        assert wait_for(lambda: cli.frames >= served, 3.0)
         frames = cli.drain()
-        assert 6 <= len(frames) <= 9, len(frames)  # 5 Hz over 1.5 s
+        assert 6 <= len(frames) <= 9 and len(frames) == served == 8, (len(frames), served)  # 5 Hz over 1.5 s
         f = frames[-1]
         assert f.n_bins == 200 and f.bin_m == pytest.approx(0.02)  # 4 m / 2 cm
         assert np.all(f.image[:15] == 0)  # 0.3 m near-range offset zero-filled
@@ -361,9 +362,8 @@ def test_oculus_client_against_virtual_head_honours_range_and_rate_and_reconnect
         assert wait_for(lambda: cli.connects == 2, 3.0)
         assert wait_for(lambda: head.fires >= 2, 2.0)
         n = cli.frames
-        for _ in range(4):
-            head.serve(synthetic_frame(t=time.monotonic()))
-            time.sleep(0.21)
+        for k in range(4):  # captured 0.21 s apart: each one due
+            head.serve(synthetic_frame(t=200.0 + 0.21 * k))
         assert wait_for(lambda: cli.frames >= n + 3, 1.0)
         h = cli.health_at(time.monotonic())
         assert h.connected and not h.stale
@@ -379,7 +379,7 @@ def test_oculus_client_unreachable_reports_disconnected_and_rejects_bad_rate():
     s.close()
     cli = OculusClient("127.0.0.1", port)
     try:
-        time.sleep(0.3)
+        assert wait_for(lambda: "cannot connect" in cli.health_at(time.monotonic()).detail, 2.0)
         h = cli.health_at(time.monotonic())
         assert not h.connected and "cannot connect" in h.detail and h.age_s == float("inf")
     finally:
@@ -451,7 +451,7 @@ def test_second_driver_on_the_same_port_is_refused_with_a_clear_detail(gyro_pair
     dev, drv = gyro_pair
     other = GyroDriver(str(drv.port.path))
     try:
-        time.sleep(0.2)
+        assert wait_for(lambda: "lock" in other.health_at(time.monotonic()).detail.lower(), 2.0)
         h = other.health_at(time.monotonic())
         assert not h.connected and "lock" in h.detail.lower(), h.detail
         assert drv.health_at(time.monotonic()).connected

@@ -98,6 +98,12 @@ def vehicle(tmp_path):
         log.close()
 
 
+def last_truth_armed(path) -> str:
+    """The ``armed`` field of the truth CSV's last complete row ("" if none yet)."""
+    lines = [ln for ln in open(path).read().split("\n")[1:-1] if ln]  # the last piece may be a torn row
+    return lines[-1].rsplit(",", 1)[1] if lines else ""
+
+
 def read_truth(path):
     with open(path) as f:
         rows = list(csv.DictReader(f))
@@ -125,7 +131,7 @@ def test_core_converges_on_virtual_vehicle_through_link_file_60s(vehicle):
         ack = engine.command({"op": "disarm"})
         assert ack["ok"] and not ack["applied"]["armed"], ack
         assert wait_for(lambda: not hw.armed, 2.0)
-        time.sleep(0.3)
+        assert wait_for(lambda: last_truth_armed(truth_csv) == "0", 3.0)  # a truth row after it
     finally:
         hw.close()
 

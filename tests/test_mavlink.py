@@ -19,7 +19,7 @@ from core.drivers.mavlink import (ManualScaling, MavlinkAutopilot, load_signing_
                                   mavlink2_connection)
 from sim.virtual import MavlinkVehicle
 
-from helpers import wait_for
+from helpers import FakeClock, wait_for
 
 
 def free_udp_port() -> int:
@@ -40,6 +40,28 @@ def pair(request):
     yield ap, veh
     ap.close()
     veh.close()
+
+
+@pytest.fixture
+def clocked_pair():
+    """Controller and vehicle on one hand-moved clock: nothing is sent on a cadence, stamped
+    or timed out until the test moves it."""
+    clock = FakeClock()
+    port = free_udp_port()
+    ap = MavlinkAutopilot(f"udpin:127.0.0.1:{port}", ack_timeout_s=1.0, clock=clock)
+    veh = MavlinkVehicle(f"udpout:127.0.0.1:{port}", clock=clock)
+    assert wait_for(lambda: ap.vehicle_seen), "no vehicle heartbeat within 3 s"
+    clock.advance(1.0)  # the controller's next heartbeat, now that it knows where to send it
+    assert wait_for(lambda: veh.gcs_seen), "no GCS heartbeat at the vehicle within 3 s"
+    yield ap, veh, clock
+    ap.close()
+    veh.close()
+
+
+def judged_at(veh: MavlinkVehicle, clock: FakeClock, t: float) -> None:
+    """Move the clock to ``t`` and wait until the vehicle has judged its failsafes there."""
+    clock.set(t)
+    assert wait_for(lambda: veh.checked_t >= t, 2.0), f"vehicle loop did not run at {t}"
 
 
 FRESH_PROCESS = """
@@ -102,9 +124,12 @@ def test_manual_control_values_mapped_and_streamed_at_10hz(pair):
     ap.send_tau(np.array([20.0, -10.0, 10.0, 4.0]))
     assert wait_for(lambda: veh.manual == (500, -500, 375, 500), 1.0)
     np.testing.assert_allclose(veh.tau(), [20.0, -10.0, 10.0, 4.0])
-    n0, t0 = veh.manual_count, time.monotonic()
-    time.sleep(1.5)  # repeated at 10 Hz (neutral once the command is older than 1 s)
-    rate = (veh.manual_count - n0) / (time.monotonic() - t0)
+    # repeated at 10 Hz (neutral once the command is older than 1 s): 15 intervals, timed on
+    # the vehicle's arrival stamps
+    n0 = veh.manual_count
+    assert wait_for(lambda: veh.manual_count >= n0 + 16, 4.0)
+    stamps = list(veh.manual_t)[-16:]
+    rate = 15 / (stamps[-1] - stamps[0])
     assert 9.5 <= rate <= 11.5, rate
 
 
@@ -178,10 +203,9 @@ def test_signed_controller_ignores_unsigned_vehicle():
     port = free_udp_port()
     ap = MavlinkAutopilot(f"udpin:127.0.0.1:{port}", signing_key=KEY)
     veh = MavlinkVehicle(f"udpout:127.0.0.1:{port}")
-    try:
-        time.sleep(1.2)
+    try:  # the vehicle's unsigned frames arrive and are rejected, every one
+        assert wait_for(lambda: ap.health()["thrusters"].decode_errors >= 2, 3.0)
         assert not ap.vehicle_seen
-        assert ap.health()["thrusters"].decode_errors >= 1
     finally:
         ap.close()
         veh.close()
@@ -208,10 +232,13 @@ def test_vehicle_failsafe_defaults_are_ardusubs():
 
 def test_pilot_input_timeout_disarms():
     """GCS keeps its heartbeat but stops MANUAL_CONTROL: neutral then disarm at the timeout
-    (1.2 s here to keep the test short; the 3 s default runs in test_virtual_vehicle)."""
+    (1.2 s here to keep the test short; the 3 s default runs in test_virtual_vehicle), judged
+    on the vehicle's clock, moved by hand."""
+    clock = FakeClock()
     port = free_udp_port()
     gcs = mavlink2_connection(f"udpin:127.0.0.1:{port}", source_system=255, source_component=190)
-    veh = MavlinkVehicle(f"udpout:127.0.0.1:{port}", pilot_timeout_s=1.2)
+    veh = MavlinkVehicle(f"udpout:127.0.0.1:{port}", pilot_timeout_s=1.2, clock=clock)
+    armed_flag = mavlink.MAV_MODE_FLAG_SAFETY_ARMED
     try:
         assert gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=3) is not None
         gcs.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
@@ -219,62 +246,70 @@ def test_pilot_input_timeout_disarms():
         assert gcs.recv_match(type="COMMAND_ACK", blocking=True, timeout=2) is not None
         gcs.mav.manual_control_send(1, 600, 0, 500, 0, 0)
         assert wait_for(lambda: veh.manual[0] == 600, 1.0)
-        t_last = time.monotonic()
-        armed_seen_until = t_last
-        while time.monotonic() - t_last < 2.5:
-            gcs.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
-            hb = gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=0.5)
-            if hb is not None and hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED:
-                armed_seen_until = time.monotonic()
-            if not veh.armed:
-                break
+        t_last = veh.last_manual_t  # the last MANUAL_CONTROL, on the vehicle's clock
+        judged_at(veh, clock, t_last + 1.15)  # heartbeat due at +1 s goes out, still armed
+        assert veh.armed and veh.failsafe == ""
+        hb = gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=1.5)
+        assert hb is not None and hb.base_mode & armed_flag
+        while gcs.recv_match(type="HEARTBEAT", blocking=False) is not None:
+            pass  # the armed ones sent so far
+        judged_at(veh, clock, t_last + 1.25)
+        assert not veh.armed
         t_disarm = next(t for t, e in veh.events if "pilot input" in e)
-        assert 1.15 <= t_disarm - t_last <= 1.45, t_disarm - t_last
+        assert 1.15 <= t_disarm - t_last <= 1.45 and t_disarm == t_last + 1.25
         assert veh.failsafe == "pilot input" and veh.manual == (0, 0, 500, 0)
         np.testing.assert_array_equal(veh.tau(), np.zeros(4))
+        judged_at(veh, clock, t_last + 2.15)  # the next heartbeat (1 s on) says disarmed
         hb = gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=1.5)
-        assert hb is not None and not hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
-        assert armed_seen_until - t_last < 1.5
+        assert hb is not None and not hb.base_mode & armed_flag
     finally:
         gcs.close()
         veh.close()
 
 
-def test_gcs_heartbeat_loss_disarms(pair):
-    """Heartbeat stops, MANUAL_CONTROL continues: disarm at FS_GCS_TIMEOUT (1.5 s here)."""
-    ap, veh = pair
+def test_gcs_heartbeat_loss_disarms(clocked_pair):
+    """Heartbeat stops, MANUAL_CONTROL continues: disarm at FS_GCS_TIMEOUT (1.5 s here),
+    timed from the last GCS heartbeat the vehicle received, on the clock both ends use."""
+    ap, veh, clock = clocked_pair
     veh.gcs_timeout_s = 1.5
     ap.arm()
     ap.send_tau(np.array([5.0, 0, 0, 0]))
-    assert wait_for(lambda: veh.gcs_seen, 1.5)
-    # stop only the heartbeat: keep MANUAL_CONTROL flowing
-    ap.heartbeat_period = 1e9
-    t_end = time.monotonic() + 4.0
-    while veh.armed and time.monotonic() < t_end:
-        ap.send_tau(np.array([5.0, 0, 0, 0]))
-        time.sleep(0.1)
-    t_disarm = next(t for t, e in veh.events if "GCS heartbeat" in e)
-    # timed from the last heartbeat the vehicle received: one already due under the old
-    # period can still go out after the change (seen in CI: disarm 2.5 s after the change)
+    assert wait_for(lambda: veh.gcs_seen and veh.manual[0] > 0, 1.5)
+    ap.heartbeat_period = 1e9  # stop only the heartbeat (none is due: the clock stands still)
     t_last = veh.last_gcs_hb_t
-    assert 1.45 <= t_disarm - t_last <= 1.8, t_disarm - t_last
+    t = t_last
+    while veh.armed and t < t_last + 4.0:
+        t = round(t + 0.05, 6)
+        ap.send_tau(np.array([5.0, 0, 0, 0]))  # MANUAL_CONTROL keeps flowing
+        judged_at(veh, clock, t)
+        assert veh.armed == (t - t_last <= 1.5), (t - t_last, veh.armed)
+    assert veh.last_gcs_hb_t == t_last  # no heartbeat after the stop
+    t_disarm = next(t for t, e in veh.events if "GCS heartbeat" in e)
+    assert 1.45 <= t_disarm - t_last <= 1.8 and t_disarm - t_last == pytest.approx(1.55)
+    assert veh.failsafe == "gcs heartbeat"
+    judged_at(veh, clock, t_disarm + 1.0)  # the vehicle's next heartbeat reports it
     assert wait_for(lambda: not ap.armed, 1.5)
 
 
-def test_vehicle_lost_while_armed_reads_disarmed_and_sends_neutral(pair):
-    ap, veh = pair
+def test_vehicle_lost_while_armed_reads_disarmed_and_sends_neutral(clocked_pair):
+    ap, veh, clock = clocked_pair
     ap.hb.stale_s = 1.0  # heartbeat_timeout_s (3 s default) shortened for the test
     ap.arm()
+    assert wait_for(lambda: any(getattr(s, "armed", False) for s in ap.drain()), 2.0)  # its last heartbeat
     ap.send_tau(np.array([20.0, 0.0, 0.0, 0.0]))
     assert ap.last_manual == (500, 0, 500, 0)
     veh.close()  # the autopilot goes silent (tether cut, reboot)
-    t0 = time.monotonic()
-    assert wait_for(lambda: not ap.armed, 4.0)
-    assert 0.9 <= time.monotonic() - t0 <= 1.4
+    t_hb = ap.hb.last_t
+    clock.set(t_hb + 0.9)
+    assert ap.armed
+    ap.send_tau(np.array([20.0, 0.0, 0.0, 0.0]))
+    assert ap.last_manual == (500, 0, 500, 0)
+    clock.set(t_hb + 1.4)
+    assert not ap.armed and ap.hb.last_t == t_hb
     ap.send_tau(np.array([20.0, 0.0, 0.0, 0.0]))
     assert ap.last_manual == (0, 0, 500, 0)
     h = ap.health()["thrusters"]
-    assert h.stale and not h.connected
+    assert h.stale and not h.connected and h.age_s == pytest.approx(1.4)
 
 
 def test_signed_link_through_link_file_and_virtual_vehicle(tmp_path):
@@ -349,17 +384,24 @@ def test_heartbeat_from_another_component_or_system_does_not_set_armed():
     ap = MavlinkAutopilot(f"udpin:127.0.0.1:{port}")
     cams = [mavlink2_connection(f"udpout:127.0.0.1:{port}", source_system=1, source_component=100),
             mavlink2_connection(f"udpout:127.0.0.1:{port}", source_system=2, source_component=1)]
+    vehicle = mavlink2_connection(f"udpout:127.0.0.1:{port}", source_system=1, source_component=1)
+    armed_sub = (mavlink.MAV_TYPE_SUBMARINE, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                 mavlink.MAV_MODE_FLAG_SAFETY_ARMED | mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                 mavlink.SUB_MODE_MANUAL, mavlink.MAV_STATE_ACTIVE)
     try:
         for _ in range(5):
             for c in cams:  # armed submarines, but not sysid 1 / compid 1
-                c.mav.heartbeat_send(mavlink.MAV_TYPE_SUBMARINE, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
-                                     mavlink.MAV_MODE_FLAG_SAFETY_ARMED | mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
-                                     mavlink.SUB_MODE_MANUAL, mavlink.MAV_STATE_ACTIVE)
-            time.sleep(0.05)
-        time.sleep(0.1)
-        assert not ap.vehicle_seen and not ap.armed
-        assert not any(getattr(s, "armed", False) for s in ap.drain())
+                c.mav.heartbeat_send(*armed_sub)
+        # then the real vehicle, disarmed: read after the others (one socket, in order)
+        vehicle.mav.heartbeat_send(mavlink.MAV_TYPE_SUBMARINE, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                                   mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, mavlink.SUB_MODE_MANUAL,
+                                   mavlink.MAV_STATE_STANDBY)
+        assert wait_for(lambda: ap.vehicle_seen, 3.0)
+        states = [s for s in ap.drain() if hasattr(s, "armed")]
+        assert len(states) == 1 and not states[0].armed and ap.hb.count == 1
+        assert not ap.armed
     finally:
         ap.close()
+        vehicle.close()
         for c in cams:
             c.close()

@@ -55,11 +55,13 @@ def test_every_device_delivers_through_hardware_link_at_its_rate(veh):
     hw = HardwareLink(veh.write_linkfile(veh.run_dir / "link.toml"))
     try:
         assert wait_for(lambda: all(not h.stale for h in hw.health().values()), 10.0), hw.health()
-        time.sleep(2.2)
+        rates = {"dvl": 5.0, "gyro": 100.0, "depth": 10.0, "sonar": 2.0, "attitude": 10.0, "thrusters": 1.0}
+
+        def at_rate(h):  # rates measured on the arrival stamps, over each tracker's window
+            return all(h[name].rate_hz == pytest.approx(hz, rel=0.15) for name, hz in rates.items())
+        assert wait_for(lambda: at_rate(hw.health()), 10.0), hw.health()
         h = hw.health()
-        for name, hz in {"dvl": 5.0, "gyro": 100.0, "depth": 10.0, "sonar": 2.0, "attitude": 10.0,
-                         "thrusters": 1.0}.items():
-            assert h[name].rate_hz == pytest.approx(hz, rel=0.15), (name, h[name])
+        for name in rates:
             assert h[name].connected and h[name].decode_errors == 0, (name, h[name])
         s = hw.poll()
         assert len({type(x).__name__ for x in s}) == 6  # DVL, gyro, depth, sonar, attitude, heartbeat
@@ -88,11 +90,11 @@ def test_armed_thrust_reaches_the_simulator_and_pilot_timeout_zeroes_it(veh):
             time.sleep(0.1)
         assert wait_for(lambda: veh.simulator.armed, 1.0)
         np.testing.assert_allclose(veh.simulator.tau_command, [20.0, 0.0, 0.0, -2.0], atol=1e-9)
-        t_last = time.monotonic()
         assert wait_for(lambda: not veh.mav.armed, 4.0)  # FS_PILOT_TIMEOUT 3 s
-        assert 2.9 <= time.monotonic() - t_last <= 3.4
+        t_disarm = next(t for t, e in veh.mav.events if "pilot input" in e)
+        assert 2.9 <= t_disarm - veh.mav.last_manual_t <= 3.4  # on the vehicle's own stamps
         assert wait_for(lambda: not veh.simulator.armed, 0.5)
-        time.sleep(0.05)
+        assert wait_for(lambda: not np.any(veh.simulator.tau_command), 0.5)
         np.testing.assert_array_equal(veh.simulator.tau_command, np.zeros(4))
     finally:
         gcs.close()
@@ -104,15 +106,17 @@ def test_dvl_unplugged_mid_run_reconnects_and_resumes(veh):
         assert wait_for(lambda: not hw.health()["dvl"].stale, 5.0)
         veh.dvl_dev.unplug()
         assert wait_for(lambda: not hw.health()["dvl"].connected, 1.0)
-        time.sleep(1.2)
+        assert wait_for(lambda: hw.health()["dvl"].stale, 3.0)  # stale_s 1 s
         h = hw.health()["dvl"]
-        assert h.stale and not h.connected
+        assert h.stale and not h.connected and h.age_s >= 1.0
         assert not hw.health()["gyro"].stale  # the other devices carry on
         veh.dvl_dev.replug()
         assert wait_for(lambda: hw.health()["dvl"].connected and not hw.health()["dvl"].stale, 5.0)
         hw.poll()
-        time.sleep(1.0)
-        assert sum(type(s).__name__ == "DvlSample" for s in hw.poll()) >= 4
+        got = []
+        assert wait_for(lambda: got.extend(s for s in hw.poll() if type(s).__name__ == "DvlSample")
+                        or len(got) >= 5, 3.0)
+        assert (len(got) - 1) / (got[-1].t - got[0].t) >= 4.0  # resumed at its 5 Hz, on arrival stamps
     finally:
         hw.close()
 
@@ -126,21 +130,27 @@ def test_dsp3000_device_honours_rate_angle_and_zero_commands(tmp_path):
     try:
         r = math.radians(10.0)  # 10 deg/s
         def run(seconds):
+            n0 = gyro.records
             n = int(round(seconds / 0.01))
             for _ in range(n):
                 gyro.feed(r, 0.01, gyro_t[0])
                 gyro_t[0] += 0.01
-            time.sleep(0.05)
-            return [x.value for x in stream.feed(host.read(host.in_waiting))]
+            vals, raw = [], bytearray()
+            # every record the device wrote has reached the host (the first one syncs the stream)
+            assert wait_for(lambda: raw.extend(host.read(host.in_waiting)) or len(raw) >= 21 * (gyro.records - n0))
+            vals.extend(x.value for x in stream.feed(bytes(raw)))
+            return vals
+
+        def command(cmd: bytes, mode: str):
+            host.write(cmd)
+            assert wait_for(lambda: gyro.feed(r, 0.0, gyro_t[0] - 1.0) or gyro.mode == mode, 2.0)
         gyro_t = [0.0]
         vals = run(0.5)
         assert gyro.mode == "R" and vals[-1] == pytest.approx(10.0, abs=1e-6)
-        host.write(b"AAA")
-        time.sleep(0.05)
+        command(b"AAA", "A")
         vals = run(0.5)
         assert gyro.mode == "A" and vals[-1] == pytest.approx(0.1, abs=1e-6)  # deg per 10 ms
-        host.write(b"ZZZPPP")
-        time.sleep(0.05)
+        command(b"ZZZPPP", "P")
         vals = run(1.0)
         assert gyro.mode == "P" and vals[-1] == pytest.approx(10.0, abs=0.2)  # 1 s at 10 deg/s since Z
     finally:
@@ -181,10 +191,11 @@ def test_gyro_unplugged_while_servoing_engine_failsafes_and_thrust_goes_to_zero(
         th.start()
         assert wait_for(lambda: np.any(np.abs(veh.simulator.tau_command) > 0.5), 5.0)  # thrusting
         veh.gyro_dev.unplug()
-        t0 = time.monotonic()
         assert wait_for(lambda: eng.mode == FAILSAFE, 3.0), eng.mode_reason
         assert "gyro" in eng.mode_reason
-        assert time.monotonic() - t0 < 1.6  # nav_stale_timeout_s 1 s + a tick
+        t_gyro = hw.devices["gyro"].health.last_t  # its last sample, on the engine's clock
+        t_failsafe = next(a["t"] for a in eng.alerts if a["text"].startswith("FAILSAFE"))
+        assert t_failsafe - t_gyro < 1.6  # nav_stale_timeout_s 1 s + a tick
         assert wait_for(lambda: veh.mav.manual == (0, 0, 500, 0), 1.0)  # neutral on the wire
         assert wait_for(lambda: not np.any(veh.simulator.tau_command), 1.0)
     finally:

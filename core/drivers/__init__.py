@@ -98,6 +98,12 @@ class HealthTracker:
             span = self._arrivals[-1] - self._arrivals[0]
             return (n - 1) / span if span > 0 else 0.0
 
+    @property
+    def last_t(self) -> float | None:
+        """Arrival time of the last good sample (monotonic s; None before the first)."""
+        with self._lock:
+            return self._last
+
     def age(self, now: float) -> float:
         """Time since the last good sample, s (inf if none yet)."""
         with self._lock:

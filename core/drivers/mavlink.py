@@ -32,6 +32,7 @@ import time
 from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
@@ -165,6 +166,10 @@ class MavlinkAutopilot:
         Neutral is sent when ``send_tau`` has not been called for this long, s.
     rho, p_atm_bar : float
         Water density, kg/m^3, and surface pressure, bar, for SCALED_PRESSURE2 -> depth.
+    clock : callable
+        Monotonic time, s: arrival stamps, heartbeat and command ages, and the send cadence
+        are on this clock (tests pass a hand-moved one). The wait for a COMMAND_ACK is real
+        time.
     """
 
     def __init__(self, url: str, *, baud: int = 115200, sysid: int = GCS_SYSID, compid: int = GCS_COMPID,
@@ -172,12 +177,14 @@ class MavlinkAutopilot:
                  scaling: ManualScaling | None = None, signing_key: bytes | None = None,
                  manual_hz: float = 10.0, heartbeat_hz: float = 1.0, ack_timeout_s: float = 1.5,
                  heartbeat_timeout_s: float = 3.0, command_timeout_s: float = 1.0,
-                 rho: float = 1000.0, p_atm_bar: float = 1.01325) -> None:
+                 rho: float = 1000.0, p_atm_bar: float = 1.01325,
+                 clock: Callable[[], float] = time.monotonic) -> None:
         if manual_hz < 10.0:
             raise ValueError(f"manual_hz must be >= 10 Hz (ArduSub pilot input), got {manual_hz}")
         if signing_key is not None and len(signing_key) != 32:
             raise ValueError(f"signing key must be 32 bytes, got {len(signing_key)}")
         self.url = url
+        self.clock = clock
         self.target_system = int(target_system)
         self.target_component = int(target_component)
         self.scaling = scaling or ManualScaling()
@@ -220,7 +227,7 @@ class MavlinkAutopilot:
     @property
     def armed(self) -> bool:
         """Armed as reported by the vehicle's last heartbeat; False once it is lost."""
-        now = time.monotonic()
+        now = self.clock()
         with self._state_lock:
             return self._armed and self.hb.age(now) <= self.hb.stale_s
 
@@ -236,7 +243,7 @@ class MavlinkAutopilot:
         return out
 
     def health(self, now: float | None = None) -> dict[str, LinkHealth]:
-        now = time.monotonic() if now is None else now
+        now = self.clock() if now is None else now
         hb = self.hb.snapshot(now)
         state = "armed" if self.armed else "disarmed"
         if self.mode:
@@ -256,7 +263,7 @@ class MavlinkAutopilot:
         self.scaling.to_manual(tau)  # validate before storing: nothing half-applied
         with self._state_lock:
             self._tau = np.array(tau, dtype=float).reshape(4)
-            self._tau_t = time.monotonic()
+            self._tau_t = self.clock()
         try:
             self._send_manual()
         except OSError as e:  # transport down: never raise into the control loop
@@ -270,7 +277,7 @@ class MavlinkAutopilot:
         return self.scaling.to_manual(tau) if live else NEUTRAL
 
     def _send_manual(self) -> None:
-        now = time.monotonic()
+        now = self.clock()
         x, y, z, r = self._current_manual(now)
         with self._send_lock:
             self._conn.mav.manual_control_send(self.target_system, x, y, z, r, 0)
@@ -297,7 +304,7 @@ class MavlinkAutopilot:
     def _send_heartbeat(self) -> None:
         with self._send_lock:
             self._conn.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
-            self._last_hb_sent = time.monotonic()
+            self._last_hb_sent = self.clock()
 
     def arm(self) -> None:
         """Arm by COMMAND_LONG ``MAV_CMD_COMPONENT_ARM_DISARM`` (param1 = 1); raises LinkError
@@ -361,7 +368,7 @@ class MavlinkAutopilot:
     def _write_loop(self) -> None:
         """Heartbeat at heartbeat_hz; MANUAL_CONTROL repeated so no gap exceeds 1/manual_hz."""
         while not self._stop.is_set():
-            now = time.monotonic()
+            now = self.clock()
             try:
                 if now - self._last_hb_sent >= self.heartbeat_period:
                     self._send_heartbeat()
@@ -374,7 +381,7 @@ class MavlinkAutopilot:
                 self.hb.note(f"send failed: {e}")
             due = min(self._last_hb_sent + self.heartbeat_period,
                       self._last_manual_sent + self.manual_period * 0.95)
-            self._stop.wait(max(0.001, due - time.monotonic()))
+            self._stop.wait(max(0.001, due - self.clock()))
 
     def _read_loop(self) -> None:
         while not self._stop.is_set():
@@ -385,7 +392,7 @@ class MavlinkAutopilot:
                 continue
             if msg is None:
                 continue
-            t = time.monotonic()
+            t = self.clock()
             mtype = msg.get_type()
             if mtype == "BAD_DATA":
                 self.hb.add_errors(1, f"bad frame: {getattr(msg, 'reason', '')}")

@@ -15,6 +15,7 @@ from __future__ import annotations
 import socket
 import threading
 import time
+from typing import Callable
 
 from core.drivers import SampleBuffer
 from core.protocols.oculus import OculusPing, OculusStream, encode_simple_fire, to_sonar_frame
@@ -41,6 +42,8 @@ class OculusClient(SampleBuffer):
         SimpleFire gain (%) and mode (1 LF wide, 2 HF narrow).
     stale_s : float
         Stale after this long without a frame, s.
+    clock : callable
+        Monotonic time, s, for arrival stamps and the re-fire cadence.
     """
 
     name = "sonar"
@@ -48,7 +51,8 @@ class OculusClient(SampleBuffer):
     def __init__(self, host: str, port: int = 52100, range_m: float = 8.0, rate: float = 2.0,
                  latency_s: float = 0.0, gain_pct: float = 50.0, master_mode: int = 1,
                  stale_s: float = 2.0, fire_every_s: float = 1.0, backoff_s: float = 0.1,
-                 backoff_max_s: float = 2.0, connect_timeout_s: float = 1.0) -> None:
+                 backoff_max_s: float = 2.0, connect_timeout_s: float = 1.0,
+                 clock: Callable[[], float] = time.monotonic) -> None:
         if float(rate) not in PING_RATE_CODE:
             raise ValueError(f"sonar: rate must be one of 2, 5, 10, 15, 40 Hz, got {rate!r}")
         self.host, self.port = host, int(port)
@@ -56,6 +60,7 @@ class OculusClient(SampleBuffer):
                                        range_m=float(range_m), gain_percent=float(gain_pct),
                                        flags=FLAG_RANGE_IN_M | FLAG_SIMPLE_RETURN)
         self.latency_s = float(latency_s)
+        self.clock = clock
         self.fire_every_s = fire_every_s
         self.backoff_s, self.backoff_max_s = backoff_s, backoff_max_s
         self.connect_timeout_s = connect_timeout_s
@@ -71,19 +76,19 @@ class OculusClient(SampleBuffer):
         stream = OculusStream()
         seen_err = 0
         sock.sendall(self.fire)
-        last_fire = time.monotonic()
+        last_fire = self.clock()
         sock.settimeout(0.1)
         while not self._stop.is_set():
-            if time.monotonic() - last_fire >= self.fire_every_s:
+            if self.clock() - last_fire >= self.fire_every_s:
                 sock.sendall(self.fire)
-                last_fire = time.monotonic()
+                last_fire = self.clock()
             try:
                 data = sock.recv(1 << 16)
             except socket.timeout:
                 continue
             if not data:
                 raise ConnectionError("closed by the sonar")
-            t = time.monotonic()
+            t = self.clock()
             msgs = stream.feed(data)
             if stream.errors > seen_err:
                 self.health.add_errors(stream.errors - seen_err, stream.last_error)

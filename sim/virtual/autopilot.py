@@ -4,6 +4,8 @@ from __future__ import annotations
 import math
 import threading
 import time
+from collections import deque
+from typing import Callable
 
 import numpy as np
 
@@ -33,13 +35,20 @@ class MavlinkVehicle:
         MANUAL_CONTROL full scale -> force, N and N m (the vehicle's thrust authority).
     signing_key : bytes or None
         32-byte key: sign outgoing, reject unsigned incoming.
+    clock : callable
+        Monotonic time, s, on which the heartbeat is paced, messages are stamped and the
+        failsafes are judged (tests pass a hand-moved clock). ``checked_t`` is the last time
+        the failsafes were judged at; ``manual_t`` the arrival stamps of the last 100
+        MANUAL_CONTROL messages.
     """
 
     def __init__(self, url: str, *, sysid: int = 1, compid: int = 1, gcs_sysid: int = GCS_SYSID,
                  scaling: ManualScaling | None = None, signing_key: bytes | None = None,
                  pilot_timeout_s: float = 3.0, gcs_timeout_s: float = 5.0,
                  p_atm_bar: float = 1.01325, rho: float = 1000.0,
-                 initial_mode: int = mavlink.SUB_MODE_MANUAL) -> None:
+                 initial_mode: int = mavlink.SUB_MODE_MANUAL,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        self.clock = clock
         self.sysid = sysid
         self.gcs_sysid = gcs_sysid
         self.scaling = scaling or ManualScaling()
@@ -56,6 +65,8 @@ class MavlinkVehicle:
         self.manual_count = 0
         self.manual_rejected = 0
         self.last_manual_t = -math.inf
+        self.manual_t: deque[float] = deque(maxlen=100)
+        self.checked_t = -math.inf
         self.last_gcs_hb_t = -math.inf
         self.gcs_seen = False
         self.failsafe = ""
@@ -65,7 +76,7 @@ class MavlinkVehicle:
         self.params = {"SYSID_MYGCS": float(gcs_sysid), "FS_GCS_ENABLE": 2.0,
                        "FS_GCS_TIMEOUT": float(gcs_timeout_s), "FS_PILOT_INPUT": 2.0,
                        "FS_PILOT_TIMEOUT": float(pilot_timeout_s), "JS_GAIN_DEFAULT": 1.0}
-        self._t0 = time.monotonic()
+        self._t0 = clock()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._loop, name="mav-vehicle", daemon=True)
         self._thread.start()
@@ -80,14 +91,14 @@ class MavlinkVehicle:
     def publish(self, phi: float, theta: float, psi: float, p: float, q: float, r: float,
                 depth_m: float, temperature_c: float = 20.0) -> None:
         """Send ATTITUDE (rad, rad/s) and SCALED_PRESSURE2 (hPa, cdegC) for the current state."""
-        ms = int((time.monotonic() - self._t0) * 1000) & 0xFFFFFFFF
+        ms = int((self.clock() - self._t0) * 1000) & 0xFFFFFFFF
         press_hpa = (self.p_atm_bar * 1e5 + self.rho * 9.81 * depth_m) / 100.0
         with self._lock:
             self.conn.mav.attitude_send(ms, phi, theta, psi, p, q, r)
             self.conn.mav.scaled_pressure2_send(ms, press_hpa, 0.0, int(round(temperature_c * 100)))
 
-    def _event(self, text: str) -> None:
-        self.events.append((time.monotonic(), text))
+    def _event(self, t: float, text: str) -> None:
+        self.events.append((t, text))
 
     def _heartbeat(self) -> None:
         armed = mavlink.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0
@@ -109,6 +120,7 @@ class MavlinkVehicle:
             self.manual = (int(msg.x), int(msg.y), int(msg.z), int(msg.r))
             self.manual_count += 1
             self.last_manual_t = now
+            self.manual_t.append(now)
         elif mtype == "PARAM_REQUEST_READ" and msg.target_system == self.sysid:
             pid = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode("ascii", "replace")
             names = list(self.params)
@@ -123,7 +135,7 @@ class MavlinkVehicle:
                 code = int(round(msg.param2))
                 if int(msg.param1) & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED and code in ARDUSUB_MODES:
                     self.custom_mode = code
-                    self._event(f"mode {ARDUSUB_MODES[code]}")
+                    self._event(now, f"mode {ARDUSUB_MODES[code]}")
                     result = mavlink.MAV_RESULT_ACCEPTED
                 else:
                     result = mavlink.MAV_RESULT_DENIED
@@ -134,7 +146,7 @@ class MavlinkVehicle:
                     self.manual = NEUTRAL
                 self.armed = arm
                 self.failsafe = ""
-                self._event("armed" if arm else "disarmed")
+                self._event(now, "armed" if arm else "disarmed")
                 result = mavlink.MAV_RESULT_ACCEPTED
             else:
                 result = mavlink.MAV_RESULT_UNSUPPORTED
@@ -148,17 +160,17 @@ class MavlinkVehicle:
             self.manual = NEUTRAL  # neutral first, then disarm (FS_PILOT_INPUT = 2)
             self.armed = False
             self.failsafe = "pilot input"
-            self._event("failsafe: pilot input timeout, disarmed")
+            self._event(now, "failsafe: pilot input timeout, disarmed")
         elif self.gcs_seen and now - self.last_gcs_hb_t > self.gcs_timeout_s:
             self.manual = NEUTRAL
             self.armed = False
             self.failsafe = "gcs heartbeat"
-            self._event("failsafe: GCS heartbeat lost, disarmed")
+            self._event(now, "failsafe: GCS heartbeat lost, disarmed")
 
     def _loop(self) -> None:
-        next_hb = 0.0
+        next_hb = -math.inf
         while not self._stop.is_set():
-            now = time.monotonic()
+            now = self.clock()
             if now >= next_hb:
                 with self._lock:
                     self._heartbeat()
@@ -167,11 +179,12 @@ class MavlinkVehicle:
                 msg = self.conn.recv_match(blocking=True, timeout=0.02)
             except Exception:  # noqa: BLE001 - rejected signature, bad frame
                 msg = None
-            now = time.monotonic()
+            now = self.clock()
             with self._lock:
                 if msg is not None and msg.get_type() != "BAD_DATA":
                     self._handle(msg, now)
                 self._failsafes(now)
+                self.checked_t = now
 
     def close(self) -> None:
         self._stop.set()
