@@ -111,20 +111,30 @@ class EngineConfig:
 
 
 class _Stats:
-    """Rolling loop-timing statistics (last ``n`` ticks)."""
+    """Rolling loop-timing statistics (last ``n`` ticks).
+
+    ``wall_period`` is measured on the wall clock (monotonic) between consecutive thrust
+    commands, so a stall anywhere in the loop (commands, recording, the scheduler) shows;
+    ``period`` is the same interval in link time (on the simulator always the nominal period),
+    ``compute`` the wall time of the tick itself.
+    """
 
     def __init__(self, n: int = 500) -> None:
         self.period = deque(maxlen=n)
+        self.wall_period = deque(maxlen=n)
         self.compute = deque(maxlen=n)
         self.overruns = 0
 
     def summary(self, rate_hz: float) -> dict[str, float]:
-        p = np.asarray(self.period) * 1e3 if self.period else np.zeros(1)
+        lp = np.asarray(self.period) * 1e3 if self.period else np.zeros(1)
+        p = np.asarray(self.wall_period) * 1e3 if self.wall_period else lp
         c = np.asarray(self.compute) * 1e3 if self.compute else np.zeros(1)
-        mean = float(p.mean())
-        return {"rate_hz": (1e3 / mean) if mean > 0 else float(rate_hz),
-                "period_ms_mean": mean, "period_ms_p99": float(np.percentile(p, 99)),
-                "period_ms_max": float(p.max()), "compute_ms_mean": float(c.mean()),
+        link_mean = float(lp.mean())
+        return {"rate_hz": (1e3 / link_mean) if link_mean > 0 else float(rate_hz),  # link time
+                "period_ms_mean": float(p.mean()), "period_ms_p99": float(np.percentile(p, 99)),
+                "period_ms_max": float(p.max()), "link_period_ms_mean": link_mean,
+                "link_period_ms_p99": float(np.percentile(lp, 99)),
+                "link_period_ms_max": float(lp.max()), "compute_ms_mean": float(c.mean()),
                 "compute_ms_p99": float(np.percentile(c, 99)), "compute_ms_max": float(c.max()),
                 "overruns": int(self.overruns)}
 
@@ -149,11 +159,15 @@ class Engine:
         Simulator only: returns ``{"x", "psi_deg", "z"}`` (true wall distance of the sonar,
         wall-relative yaw in degrees, depth) for display and scoring; never used for control.
     recorder : object with ``write(kind, t, payload)`` or None
+    wall_clock : callable
+        Monotonic wall clock, s, for the loop-timing statistics (``time.monotonic``).
     """
 
     def __init__(self, link: Link, config: EngineConfig | None = None,
-                 truth: Callable[[], dict | None] | None = None, recorder: Any = None) -> None:
+                 truth: Callable[[], dict | None] | None = None, recorder: Any = None,
+                 wall_clock: Callable[[], float] = time.monotonic) -> None:
         self.link = link
+        self._wall_clock = wall_clock
         self.config = config or EngineConfig()
         self._truth = truth
         self.recorder = recorder
@@ -285,7 +299,10 @@ class Engine:
             self.link.send_tau(tau)
         except Exception as exc:
             self._link_error(f"send_tau failed: {exc}")
-        self.sent_monotonic = time.monotonic()
+        sent = self._wall_clock()
+        if self.sent_monotonic is not None:
+            self.stats.wall_period.append(sent - self.sent_monotonic)
+        self.sent_monotonic = sent
         # Detection runs after the thrust command is out, so the slow, variable part of a
         # frame tick never delays actuation. The fix is folded in at its capture time
         # (fusion replays the ticks since), so the next tick's estimate is the same as if it

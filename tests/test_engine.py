@@ -14,6 +14,7 @@ import pytest
 from core.clock import run_lockstep, run_realtime
 from core.engine import Engine, EngineConfig
 from core.messages import DvlSample
+from helpers import FakeClock
 from sim.scenario import build, load_scenario
 
 TELEMETRY_KEYS = {"t", "mode", "mode_reason", "armed", "estimate", "fix", "setpoint", "gains",
@@ -256,7 +257,7 @@ def test_lockstep_runs_whole_periods_and_realtime_paces_sim_time():
     # period under the last command (it advances in the slack after each tick)
     assert eng.t == pytest.approx(1.0 + n * 0.02)
     assert sim.t == pytest.approx(eng.t + 0.02)
-    assert eng.telemetry()["loop"]["period_ms_mean"] == pytest.approx(20.0)  # link (sim) clock
+    assert eng.telemetry()["loop"]["link_period_ms_mean"] == pytest.approx(20.0)  # link (sim) clock
     with pytest.raises(ValueError, match="speed"):
         run_realtime(eng, link, speed=0.0, stop=stop)
 
@@ -358,3 +359,19 @@ def test_integral_action_runs_while_servoing_holds_depth_searching_and_resets_on
     eng.tick()
     assert eng.mode == "DISARMED" and not eng.follower.integral.any() and not eng.tau_i.any()
     assert held[2] != 0.0
+
+
+def test_loop_period_is_measured_on_the_wall_clock_so_a_300ms_stall_shows():
+    """A stall between ticks (a command flood, a slow disk) must show in telemetry even when
+    link time advances by exactly one period per tick, as it does on the simulator."""
+    wall = FakeClock(50.0)
+    _, link, cfg = build(load_scenario("paper-calm"), 1)
+    eng = Engine(link, cfg, wall_clock=wall)
+    for k in range(100):
+        link.advance(eng.config.period_s)
+        wall.advance(0.300 if k == 60 else 0.020)
+        eng.tick()
+    loop = eng.telemetry()["loop"]
+    assert loop["period_ms_max"] == pytest.approx(300.0)
+    assert loop["period_ms_mean"] == pytest.approx((98 * 20.0 + 300.0) / 99)
+    assert loop["link_period_ms_max"] == pytest.approx(20.0) and loop["rate_hz"] == pytest.approx(50.0)
