@@ -5,6 +5,10 @@ with the raw fields and the SI properties of the record (nested records likewise
 longer than :data:`INLINE_MAX` elements are summarised as ``{"shape", "dtype", "min", "max",
 "mean"}`` unless ``--full`` is given; NaN becomes ``null``.
 
+Only regular files are read, up to ``--max-bytes`` (a larger file is refused); a FIFO, a
+serial port or a device such as ``/dev/zero`` is refused unless ``--stream`` is given, and
+is then read up to ``--max-bytes`` or until ``--idle-timeout`` seconds pass without data.
+
 Bytes that do not decode are reported on stderr as ``FILE: offset N: problem`` (the scan
 then resynchronises on the format's sync pattern and goes on); bytes between records that
 hold no sync pattern at all are reported as warnings. The exit status is 1 if any decode
@@ -15,11 +19,14 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
+import os
+import select
+import stat
 import json
 import math
 import struct
 import sys
-import zipfile
 from datetime import datetime
 from pathlib import Path
 from typing import Iterator
@@ -33,20 +40,27 @@ MAX_ERRORS_SHOWN = 20
 
 
 # --------------------------------------------------------------------------- JSON
+@functools.lru_cache(maxsize=None)
+def _layout(cls: type) -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """A record type's dataclass field names and public property names (looked up once per type)."""
+    fields = tuple(f.name for f in dataclasses.fields(cls))
+    props = tuple(n for n in dir(cls) if not n.startswith("_") and n not in fields
+                  and isinstance(getattr(cls, n, None), property))
+    return fields, props
+
+
 def to_jsonable(obj, full: bool = False):
     """A JSON-serialisable view of a record: dataclass fields plus its properties."""
     if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
         out = {}
-        for f in dataclasses.fields(obj):
-            out[f.name] = to_jsonable(getattr(obj, f.name), full)
-        for name in dir(type(obj)):
-            if name.startswith("_") or name in out:
+        fields, props = _layout(type(obj))
+        for name in fields:
+            out[name] = to_jsonable(getattr(obj, name), full)
+        for name in props:
+            try:
+                out[name] = to_jsonable(getattr(obj, name), full)
+            except Exception:  # a property that does not apply to this record
                 continue
-            if isinstance(getattr(type(obj), name, None), property):
-                try:
-                    out[name] = to_jsonable(getattr(obj, name), full)
-                except Exception:  # a property that does not apply to this record
-                    continue
         return out
     if isinstance(obj, np.ndarray):
         if full or obj.size <= INLINE_MAX:
@@ -133,19 +147,14 @@ def scan_oculus(data: bytes):
     yield from _scan_sync(data, SYNC, dec)
 
 
-def scan_glf(path: Path):
-    from core.protocols.glf import decode_glf_record
+def scan_glf(path: Path, limit: int | None = None):
+    """The image records of a GLF archive's ``.dat`` member (at most ``limit`` bytes inflated)."""
+    from core.protocols.glf import MAX_MEMBER_BYTES, decode_glf_record, read_glf_members
     try:
-        zf = zipfile.ZipFile(path)
-    except zipfile.BadZipFile:
-        yield 0, DecodeError("not a GLF file (not a ZIP archive)")
+        _cfg, _cn, data, _dn = read_glf_members(path, MAX_MEMBER_BYTES if limit is None else limit)
+    except DecodeError as e:
+        yield 0, DecodeError(str(e).removeprefix(f"{Path(path).name}: "))
         return
-    with zf:
-        dats = [n for n in zf.namelist() if n.lower().endswith(".dat")]
-        if not dats:
-            yield 0, DecodeError(f"GLF archive has no .dat member (members: {zf.namelist()})")
-            return
-        data = zf.read(dats[0])
     yield from _scan_sync(data, b"*", lambda d, o: decode_glf_record(d, o))
 
 
@@ -193,41 +202,165 @@ def scan_pd6(data: bytes):
         yield start, DecodeError("incomplete PD6 ensemble at the end (no :BD)")
 
 
+#: Start offsets the Keller scanner checks for frames per numpy pass (bounds its memory).
+KELLER_BLOCK = 1 << 20
+
+
 def scan_keller(data: bytes):
-    """A bus capture: requests and replies in any order, told apart by their CRC."""
+    """A bus capture: requests and replies in any order, told apart by their CRC.
+
+    At each offset a request is tried first, then a reply, of the length its function byte
+    gives; the CRC of every candidate is computed for a whole block of offsets at once
+    (:func:`core.protocols.keller.crc_valid_at`), so bytes that form no frame cost no Python
+    work each (docs/PERFORMANCE.md, "Decoders under fuzzing").
+    """
+    import numpy as np
+
     from core.protocols.keller import (
-        _REQUEST_LEN, crc16_modbus, decode_request, decode_response, response_length,
+        EXCEPTION_LEN, F48_INIT, F73_READ_FLOAT, F74_READ_INT, _REQUEST_LEN, _RESPONSE_LEN, crc_valid_at,
+        decode_request, decode_response,
     )
 
-    def crc_ok(frame: bytes) -> bool:
-        return len(frame) >= 4 and crc16_modbus(frame[:-2]) == (frame[-2] << 8 | frame[-1])
-
-    o, bad_from = 0, None
-    while o < len(data):
-        rec, n = None, 0
-        if o + 2 <= len(data):
-            func = data[o + 1]
-            nq, nr = _REQUEST_LEN.get(func), response_length(func)
-            if nq and crc_ok(data[o:o + nq]):
-                rec, n = decode_request(data[o:o + nq]), nq
-            elif nr and crc_ok(data[o:o + nr]):
-                rec, n = decode_response(data[o:o + nr]), nr
-        if rec is None:
-            if bad_from is None:
+    o, bad_from, size = 0, None, len(data)
+    for b in range(0, size, KELLER_BLOCK):
+        n = min(KELLER_BLOCK, size - b)
+        win = memoryview(data)[b:b + n + 10]
+        func = np.zeros(n, dtype=np.uint8)
+        f = np.frombuffer(win, dtype=np.uint8)[1:n + 1]
+        func[:len(f)] = f
+        v = {L: crc_valid_at(win, L, n) for L in {*_REQUEST_LEN.values(), *_RESPONSE_LEN.values(), EXCEPTION_LEN}}
+        read = (func == F73_READ_FLOAT) | (func == F74_READ_INT)
+        init = func == F48_INIT
+        req = (init & v[_REQUEST_LEN[F48_INIT]]) | (read & v[_REQUEST_LEN[F73_READ_FLOAT]])
+        resp = ((func >= 0x80) & v[EXCEPTION_LEN]) | (init & v[_RESPONSE_LEN[F48_INIT]]) | \
+            (read & v[_RESPONSE_LEN[F73_READ_FLOAT]])
+        for c in np.flatnonzero(req | resp).tolist():
+            c += b
+            if c < o:
+                continue  # inside the frame before
+            if c > o and bad_from is None:
                 bad_from = o
-            o += 1
-            continue
-        if bad_from is not None:
-            yield bad_from, DecodeError(f"{o - bad_from} bytes form no Keller frame (no request or reply "
-                                        f"with a valid CRC starts there)")
-            bad_from = None
-        yield o, rec
-        o += n
-    if bad_from is not None:
-        yield bad_from, DecodeError(f"{len(data) - bad_from} bytes form no Keller frame")
+            if bad_from is not None:
+                yield bad_from, DecodeError(f"{c - bad_from} bytes form no Keller frame (no request or reply "
+                                            f"with a valid CRC starts there)")
+                bad_from = None
+            fn = data[c + 1]
+            if req[c - b]:
+                nb = _REQUEST_LEN[fn]
+                yield c, decode_request(data[c:c + nb])
+            else:
+                nb = EXCEPTION_LEN if fn & 0x80 else _RESPONSE_LEN[fn]
+                yield c, decode_response(data[c:c + nb])
+            o = c + nb
+    if o < size:
+        yield o, DecodeError(f"{size - o} bytes form no Keller frame")
+
+
+# --------------------------------------------------------------------------- input
+#: Default read limit (``--max-bytes``): the most bytes read from one input, so memory stays
+#: bounded (the scanners hold the input and yield records one at a time).
+MAX_INPUT_BYTES = 256 * 1024 * 1024
+#: Default ``--idle-timeout`` of ``--stream``: stop when no byte arrived for this long, s.
+IDLE_TIMEOUT_S = 5.0
+_CHUNK = 1 << 16
+
+
+class InputError(Exception):
+    """An input that cannot be read as asked: the message names the problem (exit status 2)."""
+
+
+def _kind(mode: int) -> str:
+    for test, what in ((stat.S_ISFIFO, "a FIFO"), (stat.S_ISCHR, "a character device"),
+                       (stat.S_ISBLK, "a block device"), (stat.S_ISSOCK, "a socket"), (stat.S_ISDIR, "a directory")):
+        if test(mode):
+            return what
+    return "not a regular file"
+
+
+def read_input(path: str | Path, limit: int = MAX_INPUT_BYTES, stream: bool = False,
+               idle_timeout_s: float = IDLE_TIMEOUT_S, notes: list[str] | None = None) -> bytes:
+    """The bytes of one input, never more than ``limit``.
+
+    A regular file larger than ``limit`` is refused. Anything else (a FIFO, a serial or
+    other character device such as ``/dev/zero``, a socket) is refused unless ``stream``:
+    then it is read without blocking until its end, ``limit`` bytes, or ``idle_timeout_s``
+    seconds without a byte, whichever comes first; the reason for stopping early is
+    appended to ``notes``.
+
+    Raises
+    ------
+    InputError
+        No such file, a directory, a non-regular file without ``stream``, a file over the
+        limit, or a read error, each named.
+    """
+    name = str(path)
+    try:
+        st = os.stat(path)
+    except FileNotFoundError:
+        raise InputError(f"{name}: no such file") from None
+    except OSError as e:
+        raise InputError(f"{name}: cannot read: {e.strerror or e}") from None
+    if stat.S_ISDIR(st.st_mode):
+        raise InputError(f"{name}: is a directory")
+    if stat.S_ISREG(st.st_mode):
+        if st.st_size > limit:
+            raise InputError(f"{name}: is {st.st_size} bytes, over the read limit of {limit} bytes "
+                             f"(--max-bytes)")
+        try:
+            with open(path, "rb") as fh:
+                data = fh.read(limit + 1)
+        except OSError as e:
+            raise InputError(f"{name}: cannot read: {e.strerror or e}") from None
+        if len(data) > limit:
+            raise InputError(f"{name}: grew past the read limit of {limit} bytes while being read (--max-bytes)")
+        return data
+    if not stream:
+        raise InputError(f"{name}: is {_kind(st.st_mode)}, not a regular file: it may never end or block "
+                         f"forever; give --stream to read it (at most --max-bytes, stopping after "
+                         f"--idle-timeout s without data)")
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK)
+    except OSError as e:
+        raise InputError(f"{name}: cannot open: {e.strerror or e}") from None
+    chunks, n = [], 0
+    try:
+        while n < limit:
+            ready, _, _ = select.select([fd], [], [], idle_timeout_s)
+            if not ready:
+                if notes is not None:
+                    notes.append(f"no data for {idle_timeout_s:g} s: stopped reading after {n} bytes")
+                break
+            try:
+                b = os.read(fd, min(_CHUNK, limit - n))
+            except BlockingIOError:
+                continue
+            except OSError as e:
+                raise InputError(f"{name}: cannot read: {e.strerror or e}") from None
+            if not b:
+                break
+            chunks.append(b)
+            n += len(b)
+        else:
+            if notes is not None:
+                notes.append(f"read limit of {limit} bytes reached (--max-bytes): decoded those only")
+    finally:
+        os.close(fd)
+    return b"".join(chunks)
 
 
 # --------------------------------------------------------------------------- main
+def _positive(kind):
+    def parse(text: str):
+        try:
+            v = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+        if not (v > 0 and v < float("inf")):
+            raise argparse.ArgumentTypeError(f"{text!r} must be a positive finite number")
+        return v
+    return parse
+
+
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="sonarservo decode",
                                 description="Decode a device recording to one JSON object per record.")
@@ -235,6 +368,12 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("file", help="recording (raw bytes as captured; GLF: the .glf ZIP)")
     p.add_argument("--full", action="store_true", help="print whole arrays (images) instead of summaries")
     p.add_argument("--limit", type=int, default=0, help="stop after N records (0 = all)")
+    p.add_argument("--max-bytes", type=_positive(int), default=MAX_INPUT_BYTES,
+                   help=f"read limit: refuse a larger file, stop a stream there (default {MAX_INPUT_BYTES})")
+    p.add_argument("--stream", action="store_true",
+                   help="read a FIFO, serial port or other non-regular file (refused otherwise)")
+    p.add_argument("--idle-timeout", type=_positive(float), default=IDLE_TIMEOUT_S, metavar="S",
+                   help=f"with --stream: stop after S seconds without data (default {IDLE_TIMEOUT_S:g})")
     return p
 
 
@@ -245,24 +384,31 @@ def main(argv: list[str] | None = None) -> int:
         return int(e.code or 0)
     path = Path(args.file)
     name = str(path)
+    notes: list[str] = []
     try:
         if args.format == "glf":
-            if not path.is_file():
-                raise FileNotFoundError(name)
-            records = scan_glf(path)
+            st = os.stat(path) if path.exists() else None
+            if st is None:
+                raise InputError(f"{name}: no such file")
+            if not stat.S_ISREG(st.st_mode):
+                raise InputError(f"{name}: is {_kind(st.st_mode)}: a GLF archive must be a regular file "
+                                 f"(a ZIP is read by seeking)")
+            if st.st_size > args.max_bytes:
+                raise InputError(f"{name}: is {st.st_size} bytes, over the read limit of {args.max_bytes} "
+                                 f"bytes (--max-bytes)")
+            records = scan_glf(path, args.max_bytes)
         else:
-            data = path.read_bytes()
+            data = read_input(path, args.max_bytes, args.stream, args.idle_timeout, notes)
             records = {"pd0": scan_pd0, "pd6": scan_pd6, "dsp3000": scan_dsp3000, "keller": scan_keller,
                        "oculus": scan_oculus}[args.format](data)
-    except FileNotFoundError:
-        print(f"sonarservo decode: {name}: no such file", file=sys.stderr)
-        return 2
-    except IsADirectoryError:
-        print(f"sonarservo decode: {name}: is a directory", file=sys.stderr)
+    except InputError as e:
+        print(f"sonarservo decode: {e}", file=sys.stderr)
         return 2
     except OSError as e:
         print(f"sonarservo decode: {name}: cannot read: {e.strerror or e}", file=sys.stderr)
         return 2
+    for note in notes:
+        print(f"sonarservo decode: {name}: warning: {note}", file=sys.stderr)
     n_rec = n_err = n_warn = 0
     out = sys.stdout
     try:

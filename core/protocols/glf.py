@@ -49,6 +49,11 @@ TYPE_IMAGE, TYPE_STATUS = 0, 3
 COMPRESSION_ZLIB, COMPRESSION_NONE, COMPRESSION_H264 = 0, 1, 2
 _TAIL = struct.Struct("<IIfdHfhBBB")  # 35 B after the bearing table
 _TAIL_PAD = 1  # our writer's padding before the end tag (36 B, 4-byte multiple)
+#: Largest decompressed image a record may hold (n_ranges x n_beams bytes): 16 MiB, 20x a
+#: Gemini 720i image (1024 beams x 800 ranges); a zlib stream is never inflated beyond it.
+MAX_IMAGE_BYTES = 16 * 1024 * 1024
+#: Largest ``.dat`` or ``.cfg`` member :func:`read_glf_members` inflates (the read limit).
+MAX_MEMBER_BYTES = 1024 * 1024 * 1024
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -188,12 +193,19 @@ def decode_glf_record(buf: bytes | memoryview, offset: int = 0) -> tuple[GlfImag
     if p + size > end:
         raise DecodeError(f"GLF image record at offset {o}: image of {size} bytes at offset {p} runs past "
                           f"the record end {end}", p)
+    if n_r * n_b > MAX_IMAGE_BYTES:
+        raise DecodeError(f"GLF image record at offset {o}: image of {n_r} ranges x {n_b} beams exceeds "
+                          f"{MAX_IMAGE_BYTES} bytes", o)
     raw = bytes(mv[p:p + size])
     if comp == COMPRESSION_ZLIB:
         try:
-            pix = zlib.decompress(raw)
+            z = zlib.decompressobj()
+            pix = z.decompress(raw, n_r * n_b + 1)  # never inflate past the size the header states
         except zlib.error as e:
             raise DecodeError(f"GLF image record at offset {o}: zlib data at offset {p}: {e}", p) from None
+        if len(pix) == n_r * n_b and not z.eof:
+            raise DecodeError(f"GLF image record at offset {o}: zlib data at offset {p} holds more than "
+                              f"{n_r * n_b} bytes ({n_r} ranges x {n_b} beams) or is cut short", p)
     elif comp == COMPRESSION_NONE:
         pix = raw
     elif comp == COMPRESSION_H264:
@@ -279,35 +291,81 @@ def read_glf(path: str | Path) -> tuple[GlfConfig | None, list[GlfImage]]:
         No such file.
     """
     path = Path(path)
-    try:
-        zf = zipfile.ZipFile(path)
-    except zipfile.BadZipFile:
-        raise DecodeError(f"{path.name}: not a GLF file (not a ZIP archive)", 0) from None
-    with zf:
-        names = zf.namelist()
-        dats = [n for n in names if n.lower().endswith(".dat")]
-        cfgs = [n for n in names if n.lower().endswith(".cfg")]
-        if not dats:
-            raise DecodeError(f"{path.name}: GLF archive has no .dat member (members: {names})", None)
-        cfg = _parse_cfg(zf.read(cfgs[0]), cfgs[0]) if cfgs else None
-        data = zf.read(dats[0])
+    cfg_raw, cfg_name, data, dat_name = read_glf_members(path)
+    cfg = _parse_cfg(cfg_raw, cfg_name) if cfg_raw is not None else None
     images = []
     o = 0
     while o < len(data):
         try:
             img, n = decode_glf_record(data, o)
         except DecodeError as e:
-            raise DecodeError(f"{path.name}:{dats[0]}: {e}", e.offset) from None
+            raise DecodeError(f"{path.name}:{dat_name}: {e}", e.offset) from None
         if img is not None:
             images.append(img)
         o += n
     return cfg, images
 
 
+#: What a damaged ZIP makes :mod:`zipfile` raise (bad headers, CRC, an impossible seek, an
+#: unknown or encrypted compression, a member cut short).
+_ZIP_ERRORS = (zipfile.BadZipFile, zipfile.LargeZipFile, EOFError, OSError, ValueError, NotImplementedError,
+               RuntimeError, zlib.error, struct.error, UnicodeDecodeError)
+
+
+def _read_member(zf: zipfile.ZipFile, info: zipfile.ZipInfo, limit: int, where: str) -> bytes:
+    """The member inflated, at most ``limit`` bytes whatever its header claims."""
+    if info.file_size > limit:
+        raise DecodeError(f"{where}: member {info.filename!r} is {info.file_size} bytes, "
+                          f"over the read limit of {limit}", None)
+    with zf.open(info) as fh:
+        data = fh.read(limit + 1)
+    if len(data) > limit:
+        raise DecodeError(f"{where}: member {info.filename!r} inflates past the read limit of {limit} bytes", None)
+    return data
+
+
+def read_glf_members(path: str | Path, limit: int = MAX_MEMBER_BYTES) -> tuple[bytes | None, str, bytes, str]:
+    """The raw ``.cfg`` (None if absent) and ``.dat`` members of a GLF archive:
+    ``(cfg, cfg_name, dat, dat_name)``, each at most ``limit`` bytes.
+
+    Raises
+    ------
+    DecodeError
+        Not a ZIP, a damaged archive (bad header, CRC, offsets, compression: the ZIP
+        library's complaint is named), no ``.dat`` member, or a member over ``limit``.
+    FileNotFoundError, IsADirectoryError, PermissionError
+        The file cannot be opened.
+    """
+    path = Path(path)
+    where = f"{path.name}"
+    with open(path, "rb") as fh:
+        try:
+            zf = zipfile.ZipFile(fh)
+        except zipfile.BadZipFile:
+            raise DecodeError(f"{where}: not a GLF file (not a ZIP archive)", 0) from None
+        except _ZIP_ERRORS as e:
+            raise DecodeError(f"{where}: not a GLF file (damaged ZIP directory: {e or type(e).__name__})", 0) from None
+        with zf:
+            infos = zf.infolist()
+            dats = [i for i in infos if i.filename.lower().endswith(".dat")]
+            cfgs = [i for i in infos if i.filename.lower().endswith(".cfg")]
+            if not dats:
+                raise DecodeError(f"{where}: GLF archive has no .dat member (members: "
+                                  f"{[i.filename for i in infos]})", None)
+            try:
+                cfg = _read_member(zf, cfgs[0], limit, where) if cfgs else None
+                dat = _read_member(zf, dats[0], limit, where)
+            except DecodeError:
+                raise
+            except _ZIP_ERRORS as e:
+                raise DecodeError(f"{where}: damaged GLF archive: {e or type(e).__name__}", None) from None
+    return cfg, (cfgs[0].filename if cfgs else ""), dat, dats[0].filename
+
+
 def _parse_cfg(raw: bytes, name: str) -> GlfConfig:
     try:
         root = ET.fromstring(raw)
-    except ET.ParseError as e:
+    except (ET.ParseError, ValueError, RecursionError) as e:
         raise DecodeError(f"GLF {name}: XML error: {e}", None) from None
     return GlfConfig(root.tag, tuple((c.tag, (c.text or "").strip()) for c in root))
 

@@ -21,6 +21,8 @@ import struct
 from collections import deque
 from dataclasses import dataclass
 
+import numpy as np
+
 from core.messages import DepthSample
 from core.protocols import DecodeError
 from core.protocols.stream import ByteStream
@@ -45,17 +47,58 @@ EXCEPTION_LEN = 5
 STANDARD_GRAVITY = 9.80665
 
 
+def _crc_table() -> tuple[int, ...]:
+    """CRC-16/MODBUS of each single byte value from a zero register: the byte-at-a-time table."""
+    out = []
+    for byte in range(256):
+        crc = byte
+        for _ in range(8):
+            crc = (crc >> 1) ^ 0xA001 if crc & 1 else crc >> 1
+        out.append(crc)
+    return tuple(out)
+
+
+_CRC_TABLE = _crc_table()
+_CRC_TABLE_NP = np.array(_CRC_TABLE, dtype=np.uint16)
+
+
 def crc16_modbus(data: bytes | bytearray) -> int:
-    """CRC-16/MODBUS: init 0xFFFF, reflected polynomial 0xA001, no final XOR.
+    """CRC-16/MODBUS: init 0xFFFF, reflected polynomial 0xA001, no final XOR (table-driven,
+    one lookup per byte).
 
     ``crc16_modbus(b"123456789") == 0x4B37``; ``crc16_modbus(b"\\x02\\x30") == 0xC400``.
     """
     crc = 0xFFFF
+    table = _CRC_TABLE
     for byte in data:
-        crc ^= byte
-        for _ in range(8):
-            crc = (crc >> 1) ^ 0xA001 if crc & 1 else crc >> 1
+        crc = table[(crc ^ byte) & 0xFF] ^ (crc >> 8)
     return crc
+
+
+def crc_valid_at(data: bytes | bytearray | memoryview, length: int, n_starts: int | None = None) -> np.ndarray:
+    """For every start offset ``o`` (``0 <= o < n_starts``): does the ``length``-byte frame
+    ``data[o:o + length]`` end in the CRC of its other bytes (high byte first)?
+
+    All start offsets at once (numpy, one table lookup per byte position of the frame), so a
+    bus capture is scanned for frames in linear time with no Python loop per byte. Starts
+    whose frame would run past the data end are False.
+
+    Returns
+    -------
+    ndarray (n_starts,) bool
+    """
+    a = np.frombuffer(data, dtype=np.uint8)
+    n = len(a) if n_starts is None else n_starts
+    m = max(0, min(n, len(a) - length + 1))  # starts whose whole frame fits
+    out = np.zeros(n, dtype=bool)
+    if m == 0 or length < 3:
+        return out
+    crc = np.full(m, 0xFFFF, dtype=np.uint16)
+    for k in range(length - 2):
+        crc = _CRC_TABLE_NP[(crc ^ a[k:k + m]) & 0xFF] ^ (crc >> 8)
+    want = (a[length - 2:length - 2 + m].astype(np.uint16) << 8) | a[length - 1:length - 1 + m]
+    out[:m] = crc == want
+    return out
 
 
 def _frame(body: bytes) -> bytes:
@@ -375,8 +418,14 @@ class KellerRequestStream(ByteStream):
             n = _REQUEST_LEN.get(buf[1])
             if n is None:
                 found = None
-                for m in range(4, min(len(buf), self._MAX) + 1):
-                    if crc16_modbus(buf[:m - 2]) == (buf[m - 2] << 8 | buf[m - 1]):
+                crc, table = 0xFFFF, _CRC_TABLE
+                for m in range(4, min(len(buf), self._MAX) + 1):  # one CRC pass, checked at each length
+                    if m == 4:
+                        for byte in buf[:2]:
+                            crc = table[(crc ^ byte) & 0xFF] ^ (crc >> 8)
+                    else:
+                        crc = table[(crc ^ buf[m - 3]) & 0xFF] ^ (crc >> 8)
+                    if crc == (buf[m - 2] << 8 | buf[m - 1]):
                         found = m
                         break
                 if found is None:
