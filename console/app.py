@@ -10,6 +10,12 @@ its own, :func:`core.server.start_core_process`) on the simulator (scenario ``pa
 paced to the wall clock, ``--speed`` faster; armed unless ``--no-arm``) or on ``--link``
 hardware (always disarmed), and only then the Textual app. The app renders telemetry and sends
 commands over :mod:`core.channel`; it computes nothing and never touches hardware.
+
+The pieces: :class:`ConsoleApp` (here) owns the link to the core: it polls it and posts what
+arrives (:mod:`console.messages`) to :class:`console.main_screen.MainScreen`, which holds the
+layout, what is shown and the keys; commands go out through a :class:`console.commands.CommandQueue`
+(STOP first) from a thread worker. :mod:`console.screens` has the help screen, generated from
+the bindings; :mod:`console.widgets` the panels, the sonar fan and the error plots.
 """
 from __future__ import annotations
 

@@ -8,11 +8,13 @@ from __future__ import annotations
 
 import asyncio
 import os
+import signal
 import time
 
 import pytest
 
 from console.app import ConsoleApp
+from console.commands import CommandQueue
 from console.main_screen import MainScreen
 from console.screens import HelpScreen
 from console.widgets.panels import PARAMS, ModeBar
@@ -250,6 +252,49 @@ async def test_core_lost_is_shown_and_a_restarted_core_is_picked_up(tmp_path):
             await press(pilot, "d")
             assert await _until(pilot, lambda: main.last_ack is not None and main.last_ack.get("op") == "disarm"
                                 and main.last_ack["ok"], 5)
+            await app.action_quit()
+    finally:
+        _stop(proc)
+
+
+def test_stop_goes_out_before_commands_already_queued():
+    q = CommandQueue()
+    q.put({"op": "set", "key": "kx", "value": 0.9})
+    q.put({"op": "arm"})
+    q.put({"op": "stop"})
+    q.put({"op": "revert"})
+    assert [q.get(0)["op"] for _ in range(4)] == ["stop", "set", "arm", "revert"]
+    assert q.get(0) is None and not q.closed  # empty, still open
+    q.close()
+    assert q.closed and q.get(0) is None and q.get(0) is None
+
+
+def _failed_ops(app) -> list[str]:
+    """The ops the alerts pane says failed, in the order their answers came back."""
+    rows = [strip.text.split() for strip in app.query_one("#alerts").lines]
+    return [r[2] for r in rows if len(r) > 3 and r[1] == "ERROR" and r[3] == "failed:"]
+
+
+@run_async
+async def test_stop_jumps_commands_queued_behind_a_frozen_core(tmp_path):
+    """With the core frozen (SIGSTOP) each command waits out its ack timeout; a STOP pressed
+    after 'revert' is sent before it (the worker sends one at a time, in queue order)."""
+    address = f"tcp://127.0.0.1:{free_port_pair()}"
+    proc, _ = _start(tmp_path, address, "frozen")
+    app = _app(address)
+    main = app.main_screen
+    try:
+        async with app.run_test(size=SIZE) as pilot:
+            assert await _until(pilot, lambda: main.core_state == "ok", 120)  # may JIT-compile
+            os.kill(proc.pid, signal.SIGSTOP)
+            try:
+                await press(pilot, "d", "r", "ctrl+x")
+                assert await _until(pilot, lambda: len(_failed_ops(app)) == 3, 15), _failed_ops(app)
+            finally:
+                os.kill(proc.pid, signal.SIGCONT)
+            failed = _failed_ops(app)
+            assert sorted(failed) == ["disarm", "revert", "stop"]
+            assert failed.index("stop") < failed.index("revert"), failed
             await app.action_quit()
     finally:
         _stop(proc)

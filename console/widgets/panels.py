@@ -4,6 +4,11 @@ Each panel is a :class:`TextPanel`: Textual draws its ``text`` (``render``), and
 builds that text from reactives bound to the main screen's (``data_bind``), so a new
 telemetry snapshot reaches every panel by assignment, and a panel whose text did not change
 is not repainted.
+
+Cost (``bench/bench_console.py --repeats 3 --seconds 30``, 160x50 tmux, 10 Hz telemetry, same
+shared machine, one after the other): the console takes 13.0 % of a core (runs 13.0, 12.6,
+14.7 %) against 7.8 and 9.6 % for the earlier hand-made Strip panels that repainted changed
+rows only; within the 30 % budget, so the panels use Textual's own rendering.
 """
 from __future__ import annotations
 

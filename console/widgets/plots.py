@@ -2,7 +2,8 @@
 
 Each trace is a band of rows; each cell holds a 2 x 4 braille dot matrix, so a band of h rows
 and w columns draws 2w x 4h dots. Setpoint and gain changes are marked with a vertical line
-across every band and labelled in the first.
+across every band and labelled in the first. Drawn with Textual's line API (``render_line``
+returns Strips): a plot is a dot image, not text to lay out.
 """
 from __future__ import annotations
 
