@@ -100,7 +100,7 @@ def console_run(seconds: float, warmup: float, session: str) -> dict:
         core_pid = None
         end = time.monotonic() + 30
         while core_pid is None and time.monotonic() < end:
-            core_pid = next((p for p in children(pane) if "core.server" in cmdline(p)), None)
+            core_pid = next((p for p in children(pane) if cmdline(p)[2:4] == ["sonarservo", "core"]), None)
             time.sleep(0.2)
         if core_pid is None:
             raise RuntimeError("the console started no embedded core")

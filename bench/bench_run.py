@@ -30,7 +30,7 @@ import numpy as np
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
 from core.engine import Engine  # noqa: E402
-from core.runner import run_scenario  # noqa: E402
+from sim.experiments.run import run_scenario  # noqa: E402
 from sim.scenario import build, load_scenario  # noqa: E402
 
 

@@ -18,7 +18,11 @@ The operator's saved setpoints, gains and detector settings (:mod:`core.defaults
 the scenario's values when the file exists.
 
 :func:`start_core_process` is what the console uses to start an embedded core: a subprocess
-of this module, started before the Textual app.
+(``python -m sonarservo core``), started before the Textual app.
+
+The core knows no simulator (``core`` never imports ``sim``): what it drives comes in as
+:class:`CoreParts`, from a link file (:func:`hardware_parts`) or from the ``sim_factory`` the
+``sonarservo`` command passes (:func:`sim.serve.scenario_parts`).
 """
 from __future__ import annotations
 
@@ -33,8 +37,9 @@ import sys
 import threading
 import time
 from collections import deque
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
@@ -48,31 +53,52 @@ TELEMETRY_HZ = 10.0
 
 
 # --------------------------------------------------------------------------- building a core
-def make_engine(scenario: str | None, link_file: str | None, seed: int | None,
-                defaults_file: Path | None, recorder: Any = None) -> tuple[Any, Any, bool]:
-    """Build (engine, link, is_sim), applying the defaults file if it exists; ``recorder``
+@dataclass(frozen=True, slots=True)
+class CoreParts:
+    """What a core is built from: its link to the vehicle and where it came from.
+
+    Attributes
+    ----------
+    link : Link
+        The vehicle: hardware (:class:`core.hwlink.HardwareLink`) or a simulated one.
+    config : EngineConfig
+        The engine's configuration before the operator's defaults file is applied.
+    label : str
+        What the core drives, for its log line ("link vehicle.toml", "simulator paper-calm").
+    simulated : bool
+        True for a simulated link (may be armed at start, sped up, warmed up in lockstep).
+    truth : callable or None
+        Simulated links only: the true wall state for display, never used for control.
+    """
+
+    link: Any
+    config: Any
+    label: str
+    simulated: bool = False
+    truth: Callable[[], dict] | None = None
+
+
+#: Builds the parts of a simulated core: ``(scenario or None, seed or None) -> CoreParts``.
+#: The core knows no simulator; the ``sonarservo`` command passes one in
+#: (:func:`sim.serve.scenario_parts`).
+SimFactory = Callable[[str | None, int | None], CoreParts]
+
+
+def hardware_parts(link_file: str) -> CoreParts:
+    """The parts of a core on real hardware, from a link file (:mod:`core.linkfile`)."""
+    from core.engine import EngineConfig
+    from core.hwlink import HardwareLink
+    return CoreParts(HardwareLink(link_file), EngineConfig(), f"link {link_file}")
+
+
+def make_engine(parts: CoreParts, defaults_file: Path | None, recorder: Any = None) -> Any:
+    """The engine for ``parts``, with the defaults file applied if it exists; ``recorder``
     (a :class:`core.recorder.Recorder`) gets everything the engine sees and does."""
-    from core.engine import Engine, EngineConfig
-
-    truth = None
-    if link_file:
-        from core.hwlink import HardwareLink
-        link = HardwareLink(link_file)
-        cfg = EngineConfig()
-        is_sim = False
-    else:
-        from core.runner import true_wall_state
-        from sim.scenario import build, load_scenario, scenario_wall
-        simulator, link, cfg = build(load_scenario(scenario or "paper-calm"), seed)
-        wall = scenario_wall()
-        is_sim = True
-
-        def truth() -> dict:
-            x, psi, z, ydot = true_wall_state(simulator.eta, simulator.nu, wall)
-            return {"x": x, "psi_deg": math.degrees(psi), "z": z, "ydot": ydot}
+    from core.engine import Engine
+    cfg = parts.config
     if defaults_file is not None and defaults_file.is_file():
         cfg = apply_defaults(cfg, load_defaults(defaults_file), f"defaults file {defaults_file}")
-    return Engine(link, cfg, truth=truth, recorder=recorder), link, is_sim
+    return Engine(parts.link, cfg, truth=parts.truth, recorder=recorder)
 
 
 # --------------------------------------------------------------------------- serving
@@ -294,7 +320,7 @@ def start_core_process(scenario: str = "paper-calm", link_file: str | None = Non
         A hardware link always starts disarmed, whatever ``arm`` says.
     """
     address = address or f"tcp://127.0.0.1:{free_port_pair()}"
-    argv = [sys.executable, "-m", "core.server"]
+    argv = [sys.executable, "-m", "sonarservo", "core"]
     argv += ["--link", str(link_file)] if link_file else [str(scenario)]
     argv += ["--listen", address, "--speed", repr(float(speed)), "--parent-pid", str(os.getpid())]
     if arm and not link_file:
@@ -343,7 +369,9 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
-def main(argv: list[str] | None = None) -> int:
+def main(argv: list[str] | None = None, sim_factory: SimFactory | None = None) -> int:
+    """``sonarservo core``. ``sim_factory`` builds simulated parts for a SCENARIO; without one
+    (``python -m core.server`` on a vehicle computer) only ``--link`` hardware cores run."""
     args = _parser().parse_args(argv)
     # before anything else (and before any thread exists): die with the console, and make
     # the shutdown signals pending flags that only the main thread collects
@@ -359,6 +387,9 @@ def main(argv: list[str] | None = None) -> int:
 
     if args.link and args.scenario:
         return fail("give a SCENARIO or --link, not both")
+    if not args.link and sim_factory is None:
+        return fail("this entry point runs hardware cores only: give --link LINK.toml "
+                    "(simulated cores: `sonarservo core SCENARIO`)")
     if args.link and (args.arm or args.warmup):
         return fail("--arm and --warmup are for the simulator; a hardware core starts disarmed")
     if not (0 <= args.rt_priority <= 99):
@@ -382,7 +413,9 @@ def main(argv: list[str] | None = None) -> int:
         except ValueError as e:
             return fail(str(e))
     try:
-        engine, link, is_sim = make_engine(args.scenario, args.link, args.seed, dfile, rec)
+        parts = hardware_parts(args.link) if args.link else sim_factory(args.scenario, args.seed)
+        link, is_sim = parts.link, parts.simulated
+        engine = make_engine(parts, dfile, rec)
     except Exception as e:  # scenario / link file / defaults errors name their source
         if rec is not None:
             rec.close()
@@ -441,7 +474,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         loop_thread.start()
         started.wait(5.0)
-        print(f"sonarservo core: {'simulator ' + (args.scenario or 'paper-calm') if is_sim else 'link ' + args.link}"
+        print(f"sonarservo core: {parts.label}"
               f" listening on {server.address}{' (CURVE)' if key else ''}; loop scheduling "
               f"{sched[0] if sched else 'unknown'}", flush=True)
         why = wait_for_shutdown(loop_thread, args.parent_pid)

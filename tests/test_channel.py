@@ -208,7 +208,7 @@ def test_defaults_file_overrides_scenario_and_bad_key_changes_nothing(tmp_path):
 def test_core_cli_refuses_non_loopback_listen_without_key():
     import subprocess
     import sys
-    r = subprocess.run([sys.executable, "-m", "core.server", "--listen", f"tcp://0.0.0.0:{free_port_pair()}"],
+    r = subprocess.run([sys.executable, "-m", "sonarservo", "core", "--listen", f"tcp://0.0.0.0:{free_port_pair()}"],
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 2
     assert "not loopback" in r.stderr and "--authkey-file" in r.stderr

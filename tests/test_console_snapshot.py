@@ -29,10 +29,12 @@ from console.widgets.panels import PARAMS, LinksPanel, TuningTable
 from console.widgets.sonar import SonarFan
 from core.channel import TOPIC_FRAME, TOPIC_TELEMETRY, decode_frame
 from core.server import frame_message, make_engine
+from sim.serve import scenario_parts
 
 REPLAY = Path(__file__).parent / "data" / "paper_calm_seed1.replay.gz"
 
 LOOP = {"rate_hz": 50.0, "period_ms_mean": 20.0, "period_ms_p99": 20.0, "period_ms_max": 20.0,
+        "link_period_ms_mean": 20.0, "link_period_ms_p99": 20.0, "link_period_ms_max": 20.0,
         "compute_ms_mean": 1.2, "compute_ms_p99": 4.5, "compute_ms_max": 6.0, "overruns": 0}
 SERVER = {"wall_period_ms_mean": 20.0, "wall_period_ms_p99": 21.0, "wall_period_ms_max": 23.0, "n": 500}
 
@@ -56,7 +58,8 @@ class ReplaySource:
 def record(path: Path = REPLAY, seconds: float = 25.0, every_s: float = 0.2) -> None:
     """Run the real engine in lockstep and write its channel messages to ``path``."""
     from core.clock import run_lockstep
-    engine, link, _ = make_engine("paper-calm", None, 1, None)
+    parts = scenario_parts("paper-calm", 1)
+    engine, link = make_engine(parts, None), parts.link
     assert engine.command({"op": "arm"})["ok"]
     msgs = []
     for _ in range(int(round(seconds / every_s))):
@@ -99,7 +102,8 @@ def recording():
 
 def test_recording_matches_the_engine_telemetry_schema(recording):
     from core.clock import run_lockstep
-    engine, link, _ = make_engine("paper-calm", None, 1, None)
+    parts = scenario_parts("paper-calm", 1)
+    engine, link = make_engine(parts, None), parts.link
     engine.command({"op": "arm"})
     run_lockstep(engine, link, 1.0)
     fresh = engine.telemetry()

@@ -193,7 +193,7 @@ def _closed_loop_on_truth(model_error: float, seed: int, x0: float, psi0_deg: fl
     ``vehicle`` overrides the TRUE vehicle's parameters (the model stays nominal); ``dt`` is
     passed to WallFollower.step (0: integral action holds at zero, the paper's eq. 8).
     Returns rows (t, x - x_d, psi_deg, z - z_d, ydot - ydot_d)."""
-    from core.runner import true_wall_state
+    from sim.truth import true_wall_state
     from sim.params import make_params
     from sim.simulator import Simulator
     from sim.world import Wall, World

@@ -101,7 +101,7 @@ def test_pd6_dsp3000_keller_glf_files(tmp_path, capsys):
 
 
 def test_sonarservo_entry_point_runs_decode(data_dir):
-    p = subprocess.run([sys.executable, "-m", "core.cli", "decode", "pd0",
+    p = subprocess.run([sys.executable, "-m", "sonarservo", "decode", "pd0",
                         str(data_dir / "dvl/ND072022.PD0")], capture_output=True, text=True, timeout=60)
     assert p.returncode == 0, p.stderr
     rec = json.loads(p.stdout.splitlines()[0])

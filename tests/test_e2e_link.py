@@ -78,7 +78,7 @@ def vehicle(tmp_path):
     key.write_bytes(os.urandom(32))  # MAVLink 2 signing on both ends
     log = open(tmp_path / "vehicle.log", "w")
     proc = subprocess.Popen(
-        [sys.executable, "-m", "core.cli", "vehicle", "paper-calm", "--link-out", str(link),
+        [sys.executable, "-m", "sonarservo", "vehicle", "paper-calm", "--link-out", str(link),
          "--run-dir", str(tmp_path / "dev"), "--truth-out", str(truth), "--keller-echo",
          "--signing-key", str(key)],
         stdout=log, stderr=subprocess.STDOUT, env={**os.environ, "PYTHONUNBUFFERED": "1"})

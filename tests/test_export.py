@@ -14,7 +14,7 @@ from mcap.reader import make_reader
 
 from core.export import export_recording
 from core.recorder import read_log
-from core.runner import run_scenario
+from sim.experiments.run import run_scenario
 from sim.scenario import load_scenario
 
 REPO = Path(__file__).resolve().parents[1]
@@ -45,7 +45,7 @@ def _read(path: Path):
 
 
 def _cli(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "core.cli", "export", *args], cwd=REPO,
+    return subprocess.run([sys.executable, "-m", "sonarservo", "export", *args], cwd=REPO,
                           capture_output=True, text=True, timeout=60)
 
 
@@ -147,7 +147,7 @@ def test_run_mcap_writes_the_same_messages_as_export(run):
 
 
 def test_run_mcap_without_record_goes_through_a_temporary_recording(tmp_path, capsys):
-    from core.runner import main
+    from sim.experiments.run import main
     before = set(Path(tempfile.gettempdir()).glob(".sonarservo-run-*"))
     out = tmp_path / "r.mcap"
     assert main(["paper-calm", "--duration", "2", "--mcap", str(out)]) == 0
@@ -220,7 +220,7 @@ def test_core_session_recorded_with_record_exports_to_mcap(tmp_path):
     assert len(fixes) >= 7 and all(len(f["points"]) == len(f["points_inlier"]) for f in fixes)
     assert all(len(f["points"]) >= 20 for f in fixes if f["accepted"])  # min_inliers
     assert any(x["kind"] == "mode" and x["to"] == "SERVOING" for x in lines)
-    r = subprocess.run([sys.executable, "-m", "core.cli", "export", str(rec), str(out)],
+    r = subprocess.run([sys.executable, "-m", "sonarservo", "export", str(rec), str(out)],
                        capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     with open(out, "rb") as fh:

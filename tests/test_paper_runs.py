@@ -8,7 +8,7 @@ import json
 import pytest
 
 from core.recorder import read_log
-from core.runner import main, run_scenario
+from sim.experiments.run import main, run_scenario
 from sim.scenario import load_scenario
 
 # paper §III steady-state bounds: x (m), psi (deg), z (m), along-wall speed (m/s, 1 s averages)

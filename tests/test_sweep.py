@@ -1,4 +1,4 @@
-"""``sonarservo sweep`` (core/sweep.py): docs/VEHICLE.md §2.2 robustness sweeps of the TRUE vehicle,
+"""``sonarservo sweep`` (sim/experiments/sweep): docs/VEHICLE.md §2.2 robustness sweeps of the TRUE vehicle,
 and the thruster gain the sweep needs (sim.params ``thrust_gain``, applied by the Simulator)."""
 from __future__ import annotations
 
@@ -7,19 +7,20 @@ import json
 import math
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
 
-from core import sweep
-from core.sweep import (FACTORS, PAPER_BOUNDS, Bounds, SeedRun, case_params, case_scenario, first_to_fail,
+from sim.experiments import sweep
+from sim.experiments.sweep import (FACTORS, PAPER_BOUNDS, Bounds, SeedRun, case_params, case_scenario, first_to_fail,
                         latin_hypercube, lhs_cases, parse_bounds, parse_seeds, score, single_cases)
 from sim import dynamics as dyn
 from sim.params import make_params
 from sim.scenario import build, load_scenario, parse_scenario
 from test_paper_runs import CALM, WAVES
 
-REPO = sweep.__file__.rsplit("/core/", 1)[0]
+REPO = str(Path(__file__).resolve().parents[1])
 
 
 def _case(label: str):
@@ -188,7 +189,7 @@ def test_sweep_command_runs_linear_damping_extremes_and_reports_pass_fail_per_ca
     for k in ("ki_x", "ki_y", "ki_z"):
         text = text.replace(f"{k} = ", f"{k} = 0.0  # ")
     paper.write_text(text)
-    proc = subprocess.run([sys.executable, "-m", "core.cli", "sweep", str(paper), "--single",
+    proc = subprocess.run([sys.executable, "-m", "sonarservo", "sweep", str(paper), "--single",
                            "--factors", "linear_damping", "--duration", "60", "--jobs", "2",
                            "--json", str(js), "--csv", str(cs)],
                           cwd=REPO, capture_output=True, text=True, timeout=240)
@@ -231,7 +232,7 @@ def test_bad_input_exits_2_with_one_line_naming_what_was_wrong(args, message, ca
 
 
 def test_bad_input_through_the_installed_command_has_no_traceback():
-    proc = subprocess.run([sys.executable, "-m", "core.cli", "sweep", "paper-calm", "--lhs", "abc"],
+    proc = subprocess.run([sys.executable, "-m", "sonarservo", "sweep", "paper-calm", "--lhs", "abc"],
                           cwd=REPO, capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2 and proc.stdout == ""
     assert proc.stderr == "sonarservo sweep: argument --lhs: 'abc' is not a positive integer\n"

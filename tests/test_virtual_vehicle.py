@@ -26,7 +26,7 @@ def veh(tmp_path):
 
 
 def test_cli_writes_a_valid_link_file_on_loopback_and_exits_after_duration(tmp_path, capsys):
-    from core.cli import main as cli_main
+    from sonarservo.cli import main as cli_main
     link = tmp_path / "link.toml"
     t0 = time.monotonic()
     assert cli_main(["vehicle", "--link-out", str(link), "--run-dir", str(tmp_path / "dev"),

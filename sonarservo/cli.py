@@ -1,7 +1,9 @@
 """The ``sonarservo`` command: one entry point, subcommands dispatched lazily.
 
-Each subcommand lives in the module that owns it, as ``main(argv) -> int``; importing this
-module imports none of them, so ``sonarservo decode`` never loads Textual or the simulator.
+This package is the composition root: the only place that knows all three of ``core`` (the
+vehicle's side), ``sim`` (the simulator and its experiments) and ``console``. Each subcommand
+lives in the module that owns it, as ``main(argv) -> int``; importing this module imports none
+of them, so ``sonarservo decode`` never loads Textual or the simulator.
 """
 from __future__ import annotations
 
@@ -10,13 +12,24 @@ import sys
 
 SUBCOMMANDS = {
     "console": ("console.app", "main", "start the operator console (default: on the built-in simulator)"),
-    "run": ("core.runner", "main", "run a scenario headless in lockstep simulation and report metrics"),
-    "sweep": ("core.sweep", "main", "robustness sweep of the true vehicle (docs/VEHICLE.md §2.2) against the paper's bounds"),
-    "core": ("core.server", "main", "run a core with no console, listening for consoles"),
+    "run": ("sim.experiments.run", "main", "run a scenario headless in lockstep simulation and report metrics"),
+    "sweep": ("sim.experiments.sweep", "main", "robustness sweep of the true vehicle (docs/VEHICLE.md §2.2) against the paper's bounds"),
+    "core": ("sonarservo.cli", "core_main", "run a core with no console, listening for consoles"),
     "vehicle": ("sim.virtual", "main", "run a virtual vehicle that speaks the real device protocols"),
     "decode": ("core.protocols.decode", "main", "decode a device recording to JSON lines"),
     "export": ("core.export", "main", "write a recording (run --record) as MCAP for Foxglove"),
 }
+
+
+def core_main(argv: list[str]) -> int:
+    """``sonarservo core``: :func:`core.server.main` with the simulator available for a
+    SCENARIO (imported only when one is served: a hardware core never loads it)."""
+    from core.server import main
+
+    def sim_factory(scenario, seed):
+        from sim.serve import scenario_parts
+        return scenario_parts(scenario, seed)
+    return main(argv, sim_factory)
 
 
 def _usage() -> str:

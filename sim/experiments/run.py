@@ -1,4 +1,4 @@
-"""``sonarservo run``: a scenario headless, in lockstep simulation, scored on the TRUE state.
+"""``sonarservo run`` (a simulated experiment): a scenario headless, in lockstep simulation, scored on the TRUE state.
 
     sonarservo run SCENARIO [--seed N] [--duration S] [--json PATH|-] [--csv PATH] [--record PATH]
                             [--mcap PATH]
@@ -28,38 +28,16 @@ from typing import Any
 
 import numpy as np
 
-from core.fossen import SONAR_LEVER_ARM, J1, skew, wrap
-from core.recorder import jsonable
+from core.clock import run_lockstep
+from core.defaults import apply_defaults, defaults_path, load_defaults
+from core.engine import Engine
+from core.fossen import wrap
+from core.recorder import Recorder, jsonable
+from sim.scenario import ScenarioError, build, load_scenario, scenario_wall
+from sim.truth import true_wall_state
 
 CSV_COLUMNS = ("t", "mode", "x_true", "x_est", "x_d", "psi_true_deg", "psi_est_deg", "psi_d_deg",
                "z_true", "z_est", "z_d", "ydot_true", "ydot_est", "ydot_d", "X", "Y", "Z", "N")
-
-
-def true_wall_state(eta, nu, wall: Any, lever_arm=SONAR_LEVER_ARM
-                    ) -> tuple[float, float, float, float]:
-    """True (x, psi, z, ydot) from the simulator's state.
-
-    Parameters
-    ----------
-    eta : (6,) NED pose of CO; nu : (6,) body velocity at CO; wall : sim.world.Wall
-    lever_arm : (3,) the sonar's position from CO, m
-
-    Returns
-    -------
-    x : sonar-to-wall distance, m; psi : wall-relative yaw, rad; z : depth of CO, m;
-    ydot : velocity of the sonar point along the wall ({I} y), m/s.
-    """
-    eta = np.asarray(eta[:6], dtype=float)
-    nu = np.asarray(nu[:6], dtype=float)
-    r_s = np.asarray(lever_arm, dtype=float)
-    R = J1(*eta[3:6])
-    psn, pse, _ = eta[0:3] + R @ r_s                  # the sonar's NED position
-    vn, ve, _ = R @ (nu[0:3] + skew(nu[3:6]) @ r_s)   # its velocity v + omega x r_s, in NED
-    a = math.radians(wall.normal_deg)
-    nn, ne = math.cos(a), math.sin(a)          # wall normal into the wall, NED
-    dist = nn * (wall.point[0] - psn) + ne * (wall.point[1] - pse)
-    along = -ne * vn + nn * ve                 # along = z x n = (-sin a, cos a)
-    return float(dist), wrap(float(eta[5]) - a), float(eta[2]), float(along)
 
 
 def _moving_average(a: np.ndarray, n: int) -> np.ndarray:
@@ -120,10 +98,6 @@ def run_scenario(scenario: Any, seed: int | None = None, duration: float | None 
 
 def _run(scenario: Any, seed: int | None, duration: float | None, record: str | None,
          keep_series: bool, defaults_file: str | None, extra_record: str | None) -> dict:
-    from core.clock import run_lockstep
-    from core.engine import Engine
-    from core.recorder import Recorder
-    from sim.scenario import build, scenario_wall
 
     sc = scenario
     seed = sc.seed if seed is None else int(seed)
@@ -134,7 +108,6 @@ def _run(scenario: Any, seed: int | None, duration: float | None, record: str | 
     settle = sc.settle_s if sc.settle_s < dur else 0.5 * dur
     simulator, link, cfg = build(sc, seed)
     if defaults_file is not None:
-        from core.defaults import apply_defaults, load_defaults
         cfg = apply_defaults(cfg, load_defaults(defaults_file), f"defaults file {defaults_file}")
     wall = scenario_wall()
 
@@ -283,7 +256,6 @@ def main(argv: list[str] | None = None) -> int:
                          "else ~/.config/sonarservo/defaults.toml, when it exists)")
     ap.add_argument("--no-defaults", action="store_true", help="ignore any saved operator defaults")
     args = ap.parse_args(argv)
-    from core.defaults import defaults_path
     dfile = None
     if not args.no_defaults:
         p = defaults_path(args.defaults)
@@ -291,7 +263,6 @@ def main(argv: list[str] | None = None) -> int:
             print(f"sonarservo run: --defaults: no file {str(p)!r}", file=sys.stderr)
             return 2
         dfile = str(p) if p.is_file() else None
-    from sim.scenario import ScenarioError, load_scenario
     try:
         sc = load_scenario(args.scenario)
         if args.seed is not None and args.seed < 0:

@@ -1,0 +1,41 @@
+"""The simulator's ground truth in wall terms: what runs are scored on, never what the core sees.
+
+The core estimates ``(x, psi, z, ydot)`` from its sensors (:mod:`core.fusion`); scoring a run
+on that estimate would hide the estimator's own errors, so runs, sweeps and the console's
+truth column use :func:`true_wall_state` on the simulator's state instead.
+"""
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from core.fossen import SONAR_LEVER_ARM, J1, skew, wrap
+
+
+def true_wall_state(eta, nu, wall: Any, lever_arm=SONAR_LEVER_ARM
+                    ) -> tuple[float, float, float, float]:
+    """True (x, psi, z, ydot) from the simulator's state.
+
+    Parameters
+    ----------
+    eta : (6,) NED pose of CO; nu : (6,) body velocity at CO; wall : sim.world.Wall
+    lever_arm : (3,) the sonar's position from CO, m
+
+    Returns
+    -------
+    x : sonar-to-wall distance, m; psi : wall-relative yaw, rad; z : depth of CO, m;
+    ydot : velocity of the sonar point along the wall ({I} y), m/s.
+    """
+    eta = np.asarray(eta[:6], dtype=float)
+    nu = np.asarray(nu[:6], dtype=float)
+    r_s = np.asarray(lever_arm, dtype=float)
+    R = J1(*eta[3:6])
+    psn, pse, _ = eta[0:3] + R @ r_s                  # the sonar's NED position
+    vn, ve, _ = R @ (nu[0:3] + skew(nu[3:6]) @ r_s)   # its velocity v + omega x r_s, in NED
+    a = math.radians(wall.normal_deg)
+    nn, ne = math.cos(a), math.sin(a)          # wall normal into the wall, NED
+    dist = nn * (wall.point[0] - psn) + ne * (wall.point[1] - pse)
+    along = -ne * vn + nn * ve                 # along = z x n = (-sin a, cos a)
+    return float(dist), wrap(float(eta[5]) - a), float(eta[2]), float(along)

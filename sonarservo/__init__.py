@@ -1,0 +1,1 @@
+"""sonarservo: the command that composes the core, the simulator and the console (:mod:`sonarservo.cli`)."""
