@@ -31,7 +31,6 @@ from console.widgets.plots import ErrorPlots
 from console.widgets.sonar import SonarFan
 from core.control import GAIN_BOUNDS, SETPOINT_BOUNDS, Gains, Setpoint
 from core.validate import parse_number
-from core.validate import parse_number
 
 if TYPE_CHECKING:
     from console.app import ConsoleApp
