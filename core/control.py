@@ -49,23 +49,24 @@ ACTUATED = (0, 1, 2, 5)  # rows/DOFs u, v, w, r of the 6-DOF model
 # --------------------------------------------------------------------------------------------
 # gains and setpoint
 
-#: bounds of each gain: (lo, hi), lower bound open (gains must be positive, paper Thm 1)
+#: bounds of each gain: (lo, hi), both closed. The paper's gains must be positive (Thm 1), and a
+#: gain too small to act is the loop switched off in effect (kx = 1e-300 passed before): the
+#: kinematic gains are at least 0.01 1/s (a 100 s time constant), the dynamic ones at least
+#: 0.1 N s/m (0.01 N m s/rad in yaw), about 1 % of the vehicle's own linear damping.
 GAIN_BOUNDS: dict[str, tuple[float, float]] = {
-    "kx": (0.0, 5.0),     # 1/s
-    "kz": (0.0, 5.0),     # 1/s
-    "kpsi": (0.0, 5.0),   # 1/s
-    "ku": (0.0, 500.0),   # N s/m
-    "kv": (0.0, 500.0),   # N s/m
-    "kw": (0.0, 500.0),   # N s/m
-    "kr": (0.0, 100.0),   # N m s/rad
+    "kx": (0.01, 5.0),     # 1/s
+    "kz": (0.01, 5.0),     # 1/s
+    "kpsi": (0.01, 5.0),   # 1/s
+    "ku": (0.1, 500.0),    # N s/m
+    "kv": (0.1, 500.0),    # N s/m
+    "kw": (0.1, 500.0),    # N s/m
+    "kr": (0.01, 100.0),   # N m s/rad
     # integral action (not in the paper; 0 = off, the paper's controller): N/(m s) on the
     # time integral of e_x and e_z (m s) and N/m on that of the along-wall speed error (m)
     "ki_x": (0.0, 50.0),
     "ki_y": (0.0, 50.0),
     "ki_z": (0.0, 50.0),
 }
-#: gains that may be 0 (integral action off); the paper's gains must be positive (Thm 1)
-ZERO_ALLOWED = frozenset({"ki_x", "ki_y", "ki_z"})
 
 #: integral action: the integrators run only while the error is inside this band (distance m,
 #: along-wall speed m/s, depth m), so that the approach to the wall does not wind them up ...
@@ -125,8 +126,7 @@ class Gains:
     def __post_init__(self) -> None:
         for f in fields(self):
             lo, hi = GAIN_BOUNDS[f.name]
-            object.__setattr__(self, f.name, _bounded(f.name, getattr(self, f.name), lo, hi,
-                                                      lo_open=f.name not in ZERO_ALLOWED))
+            object.__setattr__(self, f.name, _bounded(f.name, getattr(self, f.name), lo, hi))
 
     def replace(self, **changes: Any) -> "Gains":
         """A copy with ``changes`` applied (validated as a whole; unknown keys rejected)."""

@@ -118,8 +118,9 @@ def test_wall_follower_saturates_far_from_the_wall():
 
 @pytest.mark.parametrize("key,value,msg", [
     ("kx", "abc", "kx: 'abc' is not a number"),
-    ("kx", 0.0, "kx: 0 is out of bounds (0, 5]"),
-    ("kr", 150, "kr: 150 is out of bounds (0, 100]"),
+    ("kx", 0.0, "kx: 0 is out of bounds [0.01, 5]"),
+    ("kx", 1e-300, "kx: 1e-300 is out of bounds [0.01, 5]"),  # the loop off in effect
+    ("kr", 150, "kr: 150 is out of bounds [0.01, 100]"),
     ("ku", float("nan"), "ku: nan is not a finite number"),
 ])
 def test_gains_reject_bad_values_naming_key_value_bounds(key, value, msg):

@@ -187,7 +187,7 @@ def test_set_commands_ack_what_was_applied_and_reject_bad_values_whole():
     assert not unknown["ok"] and unknown["error"].startswith("kq: unknown key")
     assert not eng.command({"op": "launch"})["ok"]
     out = eng.command({"op": "set", "key": "kr", "value": 1000})
-    assert out["error"] == "kr: 1000 is out of bounds (0, 100]"
+    assert out["error"] == "kr: 1000 is out of bounds [0.01, 100]"
 
 
 def test_revert_and_save_defaults(tmp_path):
