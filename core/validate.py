@@ -26,13 +26,23 @@ class ParameterError(ValueError):
     """A value that cannot be used; the message names the key and says why."""
 
 
+def _shown(value: Any) -> str:
+    """The value as the message shows it: its repr, cut to 40 characters (a file may hold a
+    400-digit integer or a megabyte string)."""
+    r = repr(value)
+    return r if len(r) <= 40 else r[:37] + "..."
+
+
 def number(key: str, value: Any) -> float:
     """A finite real number as float (not a bool, not a string, not NaN or inf)."""
     if isinstance(value, _BOOL) or not isinstance(value, _REAL):
-        raise ParameterError(f"{key}: {value!r} is not a number")
-    v = float(value)
+        raise ParameterError(f"{key}: {_shown(value)} is not a number")
+    try:
+        v = float(value)
+    except OverflowError:  # an int beyond the float range (TOML integers have no limit)
+        raise ParameterError(f"{key}: {_shown(value)} is not a finite number") from None
     if not math.isfinite(v):
-        raise ParameterError(f"{key}: {value!r} is not a finite number")
+        raise ParameterError(f"{key}: {_shown(value)} is not a finite number")
     return v
 
 
@@ -67,10 +77,10 @@ def positive(key: str, value: Any, unit: str = "") -> float:
 def integer(key: str, value: Any, lo: int | None = None, hi: int | None = None) -> int:
     """A whole number (an int, or a float with no fraction) in ``[lo, hi]`` when given."""
     if isinstance(value, _BOOL) or not isinstance(value, _REAL):
-        raise ParameterError(f"{key}: {value!r} is not an integer")
+        raise ParameterError(f"{key}: {_shown(value)} is not an integer")
     v = number(key, value)
     if v != int(v):
-        raise ParameterError(f"{key}: {value!r} is not an integer")
+        raise ParameterError(f"{key}: {_shown(value)} is not an integer")
     n = int(value) if isinstance(value, (int, np.integer)) else int(v)
     if (lo is not None and n < lo) or (hi is not None and n > hi):
         lo_t = "-inf" if lo is None else f"{lo:d}"
@@ -82,22 +92,34 @@ def integer(key: str, value: Any, lo: int | None = None, hi: int | None = None) 
 def flag(key: str, value: Any) -> bool:
     """A bool (true or false; not 0 or 1)."""
     if not isinstance(value, _BOOL):
-        raise ParameterError(f"{key}: {value!r} is not true or false")
+        raise ParameterError(f"{key}: {_shown(value)} is not true or false")
     return bool(value)
 
 
-def text(key: str, value: Any) -> str:
-    """A string."""
+def text(key: str, value: Any, nonempty: bool = False) -> str:
+    """A string; with ``nonempty`` one that is not empty or blank (a port, a host, a path)."""
     if not isinstance(value, str):
-        raise ParameterError(f"{key}: {value!r} is not a string")
+        raise ParameterError(f"{key}: {_shown(value)} is not a string")
+    if nonempty and not value.strip():
+        raise ParameterError(f"{key}: {_shown(value)} is empty")
     return value
+
+
+def vector(key: str, value: Any, n: int) -> tuple[float, ...]:
+    """``n`` finite numbers (a list or tuple, not a string) as a tuple of float; an element's
+    message names it ``key[i]``."""
+    if isinstance(value, (str, bytes)) or not isinstance(value, (list, tuple, np.ndarray)):
+        raise ParameterError(f"{key}: expected a sequence of {n} numbers, got {_shown(value)}")
+    if len(value) != n:
+        raise ParameterError(f"{key}: expected {n} numbers, got {len(value)}")
+    return tuple(number(f"{key}[{i}]", x) for i, x in enumerate(value))
 
 
 def choice(key: str, value: Any, options: Iterable[Any]) -> Any:
     """One of ``options`` (compared with ``==``, so 2 and 2.0 are the same number)."""
     opts = tuple(options)
     if isinstance(value, _BOOL) or value not in opts:
-        raise ParameterError(f"{key}: {value!r} is not one of {', '.join(repr(o) for o in opts)}")
+        raise ParameterError(f"{key}: {_shown(value)} is not one of {', '.join(repr(o) for o in opts)}")
     return value
 
 
@@ -109,5 +131,21 @@ def parse_number(key: str, value: Any) -> float:
         try:
             value = float(value.strip())
         except ValueError:
-            raise ParameterError(f"{key}: {value!r} is not a number") from None
+            raise ParameterError(f"{key}: {_shown(value)} is not a number") from None
     return number(key, value)
+
+
+def writable_file(key: str, path: Any) -> str:
+    """A path an output can be written to, checked before the work that produces it (an
+    unwritable ``--csv`` used to be reported only after the run): a file that is not a
+    directory, in a directory that exists, writable where it or its directory exists."""
+    import os
+    p = text(key, path, nonempty=True)
+    parent = os.path.dirname(os.path.abspath(p))
+    if os.path.isdir(p):
+        raise ParameterError(f"{key}: {p!r} is a directory")
+    if not os.path.isdir(parent):
+        raise ParameterError(f"{key}: cannot write {p!r}: no directory {parent!r}")
+    if not os.access(p if os.path.exists(p) else parent, os.W_OK):
+        raise ParameterError(f"{key}: cannot write {p!r}: permission denied")
+    return p

@@ -33,8 +33,12 @@ from core.defaults import apply_defaults, defaults_path, load_defaults
 from core.engine import Engine
 from core.fossen import wrap
 from core.recorder import Recorder, jsonable
+from core.validate import bounded, writable_file
 from sim.scenario import ScenarioError, build, load_scenario, scenario_wall
 from sim.truth import true_wall_state
+
+#: Longest run ``--duration`` accepts: one simulated day (the series are kept in memory).
+MAX_DURATION_S = 86_400.0
 
 CSV_COLUMNS = ("t", "mode", "x_true", "x_est", "x_d", "psi_true_deg", "psi_est_deg", "psi_d_deg",
                "z_true", "z_est", "z_d", "ydot_true", "ydot_est", "ydot_d", "X", "Y", "Z", "N")
@@ -267,8 +271,12 @@ def main(argv: list[str] | None = None) -> int:
         sc = load_scenario(args.scenario)
         if args.seed is not None and args.seed < 0:
             raise ValueError(f"--seed: {args.seed} must be >= 0")
-        if args.mcap is not None and not (Path(args.mcap).parent.is_dir() and not Path(args.mcap).is_dir()):
-            raise ValueError(f"--mcap: cannot write {args.mcap!r}")
+        if args.duration is not None:
+            bounded("--duration", args.duration, 0.0, MAX_DURATION_S, lo_open=True, unit="s")
+        for flag_, path in (("--csv", args.csv), ("--json", args.json), ("--record", args.record),
+                            ("--mcap", args.mcap)):
+            if path is not None and path != "-":  # every output checked before the run
+                writable_file(flag_, path)
         if args.mcap is not None and args.record and Path(args.mcap).resolve() == Path(args.record).resolve():
             raise ValueError("--mcap: the same file as --record")
         res = run_scenario(sc, args.seed, args.duration, args.record, keep_series=args.csv is not None,
