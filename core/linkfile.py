@@ -26,11 +26,60 @@ import typing
 from dataclasses import dataclass
 from pathlib import Path
 
-from core.validate import bounded, choice, flag, integer, number, positive, text
+from core.drivers import STALE_S_MAX
+from core.drivers.dvl import FORMATS
+from core.drivers.serial_port import BAUD_MAX, BAUD_MIN
+from core.drivers.sonar import RATES_HZ
+from core.validate import ParameterError, bounded, choice, flag, integer, number, text
 
 
 class LinkFileError(ValueError):
     """A link file that cannot be used; the message names file, table and key."""
+
+
+#: Water density, kg/m^3 (fresh to salt water), and surface pressure, bar (absolute; a tank
+#: at sea level or a lake up to ~5 km), for pressure -> depth.
+RHO_BOUNDS = (900.0, 1100.0)
+P_ATM_BAR_BOUNDS = (0.5, 1.2)
+#: Full-scale force (N) and yaw moment (N m) of MANUAL_CONTROL: above 0, at most this.
+FULL_SCALE_MAX = 10000.0
+#: MANUAL_CONTROL rate, Hz: ArduSub's pilot-input failsafe wants >= 10 Hz.
+MANUAL_HZ_BOUNDS = (10.0, 100.0)
+#: Longest wait for a COMMAND_ACK, s.
+ACK_TIMEOUT_MAX_S = 30.0
+#: pymavlink connection-string schemes that take HOST:PORT.
+NET_SCHEMES = ("udpin", "udpout", "udp", "tcp", "tcpin")
+
+
+def _baud(value: int) -> None:
+    integer("baud", value, BAUD_MIN, BAUD_MAX)
+
+
+def _stale(value: float) -> None:
+    bounded("stale_s", value, 0.0, STALE_S_MAX, lo_open=True, unit="s")
+
+
+def _water(rho: float, p_atm_bar: float) -> None:
+    bounded("rho", rho, *RHO_BOUNDS, unit="kg/m^3")
+    bounded("p_atm_bar", p_atm_bar, *P_ATM_BAR_BOUNDS, unit="bar")
+
+
+def _url(url: str) -> None:
+    """A pymavlink connection string: SCHEME:HOST:PORT (port 1-65535) or a serial device."""
+    text("url", url, nonempty=True)
+    scheme, _, rest = url.partition(":")
+    if scheme in NET_SCHEMES:
+        host, colon, port = rest.rpartition(":")
+        if not (colon and host and port.isdigit()):
+            raise ParameterError(f"url: {url!r} needs HOST:PORT after '{scheme}:' "
+                                 f"(e.g. 'udpin:0.0.0.0:14550')")
+        try:
+            integer("port", int(port), 1, 65535)
+        except ParameterError as e:
+            raise ParameterError(f"url: {e} in {url!r}") from None
+    elif not (url.startswith(("/", "serial:")) or url.upper().startswith("COM")):
+        raise ParameterError(f"url: expected a pymavlink connection string like "
+                             f"'udpin:127.0.0.1:14550' or a serial device path, got {url!r}")
 
 
 @dataclass(frozen=True, slots=True)
@@ -42,10 +91,11 @@ class DvlConfig:
     stale_s: float = 1.0
 
     def check(self) -> None:
-        choice("format", self.format, ("pd0", "pd6"))
-        positive("baud", self.baud)
-        number("mounting_deg", self.mounting_deg)
-        positive("stale_s", self.stale_s, "s")
+        text("port", self.port, nonempty=True)
+        choice("format", self.format, FORMATS)
+        _baud(self.baud)
+        bounded("mounting_deg", self.mounting_deg, -180.0, 180.0, unit="deg")
+        _stale(self.stale_s)
 
 
 @dataclass(frozen=True, slots=True)
@@ -56,9 +106,10 @@ class GyroConfig:
     stale_s: float = 0.1
 
     def check(self) -> None:
-        positive("baud", self.baud)
+        text("port", self.port, nonempty=True)
+        _baud(self.baud)
         choice("sign", self.sign, (1, -1))
-        positive("stale_s", self.stale_s, "s")
+        _stale(self.stale_s)
 
 
 @dataclass(frozen=True, slots=True)
@@ -74,17 +125,13 @@ class DepthConfig:
     stale_s: float = 0.5
 
     def check(self) -> None:
-        positive("baud", self.baud)
+        text("port", self.port, nonempty=True)
+        _baud(self.baud)
         integer("address", self.address, 0, 255)      # 250: transparent
-        bounded("rho", self.rho, 900.0, 1100.0, unit="kg/m^3")
-        bounded("p_atm_bar", self.p_atm_bar, 0.5, 1.2, unit="bar")
+        _water(self.rho, self.p_atm_bar)
         bounded("poll_hz", self.poll_hz, 0.0, 50.0, lo_open=True, unit="Hz")
-        integer("tob1_every", self.tob1_every, 0)
-        positive("stale_s", self.stale_s, "s")
-
-
-#: Oculus SimpleFire pingRate codes by rate in Hz (docs/PROTOCOLS.md §4.2).
-OCULUS_PING_RATE = {10.0: 0, 15.0: 1, 40.0: 2, 5.0: 3, 2.0: 4}
+        integer("tob1_every", self.tob1_every, 0, 10000)
+        _stale(self.stale_s)
 
 
 @dataclass(frozen=True, slots=True)
@@ -104,15 +151,16 @@ class SonarConfig:
     def check(self) -> None:
         choice("kind", self.kind, ("oculus", "glf"))
         if self.kind == "oculus":
+            text("host", self.host, nonempty=True)
             integer("port", self.port, 1, 65535)
             bounded("range_m", self.range_m, 0.1, 120.0, unit="m")
-            choice("rate", self.rate, (2, 5, 10, 15, 40))   # Hz, the Oculus ping rates
+            choice("rate", self.rate, RATES_HZ)   # Hz, the Oculus ping rates
             choice("master_mode", self.master_mode, (1, 2))  # 1: LF wide, 2: HF narrow
             bounded("gain_pct", self.gain_pct, 0.0, 100.0, unit="%")
         elif not self.path:
-            raise ValueError("path: missing (required for kind = \"glf\")")
+            raise ParameterError("path: missing (required for kind = \"glf\")")
         bounded("latency_s", self.latency_s, 0.0, 2.0, unit="s")
-        positive("stale_s", self.stale_s, "s")
+        _stale(self.stale_s)
 
 
 @dataclass(frozen=True, slots=True)
@@ -135,18 +183,17 @@ class AutopilotConfig:
     mode: str = "MANUAL"
 
     def check(self) -> None:
+        _url(self.url)
         choice("mode", self.mode, ("MANUAL", "STABILIZE", "ALT_HOLD", "POSHOLD", ""))
         for k in ("sysid", "compid", "target_system", "target_component"):
             integer(k, getattr(self, k), 1, 255)
         for k in ("X_full", "Y_full", "Z_full", "N_full"):
-            positive(k, getattr(self, k))
-        bounded("manual_hz", self.manual_hz, 10.0, float("inf"), unit="Hz", hi_open=True)
-        positive("ack_timeout_s", self.ack_timeout_s, "s")
-        if not (self.url.startswith(("udpin:", "udpout:", "udp:", "tcp:", "tcpin:", "/", "serial:"))
-                or self.url.upper().startswith("COM")):
-            raise ValueError(f"url: expected a pymavlink connection string like "
-                             f"'udpin:127.0.0.1:14550' or a serial device path, got {self.url!r}")
-        positive("baud", self.baud)
+            bounded(k, getattr(self, k), 0.0, FULL_SCALE_MAX, lo_open=True,
+                    unit="N m" if k == "N_full" else "N")
+        bounded("manual_hz", self.manual_hz, *MANUAL_HZ_BOUNDS, unit="Hz")
+        bounded("ack_timeout_s", self.ack_timeout_s, 0.0, ACK_TIMEOUT_MAX_S, lo_open=True, unit="s")
+        _water(self.rho, self.p_atm_bar)
+        _baud(self.baud)
 
 
 TABLES = {"dvl": DvlConfig, "gyro": GyroConfig, "depth": DepthConfig, "sonar": SonarConfig,
@@ -229,10 +276,13 @@ def load_linkfile(path: str | Path) -> LinkFile:
     """Read, parse and validate a link file (errors name the file, table and key)."""
     path = Path(path)
     try:
-        text = path.read_text()
+        body = path.read_bytes().decode("utf-8")
     except OSError as e:
         raise LinkFileError(f"{path}: cannot read link file: {e.strerror}") from None
-    lf = parse_linkfile(text, where=str(path), base=path.parent)
+    except UnicodeDecodeError as e:
+        raise LinkFileError(f"{path}: not a text (UTF-8) file: byte {e.object[e.start]:#04x} "
+                            f"at offset {e.start}") from None
+    lf = parse_linkfile(body, where=str(path), base=path.parent)
     return dataclasses.replace(lf, path=path)
 
 

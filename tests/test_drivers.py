@@ -173,9 +173,9 @@ def test_dvl_mounting_rotation_applied(tmp_path, adcp):
 
 
 def test_dvl_rejects_unknown_format_and_bad_gyro_sign(tmp_path):
-    with pytest.raises(ValueError, match="dvl: format must be one of pd0, pd6, got 'pd4'"):
+    with pytest.raises(ValueError, match=r"^dvl.format: 'pd4' is not one of 'pd0', 'pd6'$"):
         DvlDriver(str(tmp_path / "x"), fmt="pd4")
-    with pytest.raises(ValueError, match="gyro: sign must be"):
+    with pytest.raises(ValueError, match=r"^gyro.sign: 2 is not one of 1, -1$"):
         GyroDriver(str(tmp_path / "x"), sign=2)
 
 
@@ -384,7 +384,7 @@ def test_oculus_client_unreachable_reports_disconnected_and_rejects_bad_rate():
         assert not h.connected and "cannot connect" in h.detail and h.age_s == float("inf")
     finally:
         cli.close()
-    with pytest.raises(ValueError, match="rate must be one of 2, 5, 10, 15, 40 Hz, got 3"):
+    with pytest.raises(ValueError, match=r"^sonar.rate: 3 is not one of 2, 5, 10, 15, 40$"):
         OculusClient("127.0.0.1", 1, rate=3)
 
 
@@ -443,7 +443,7 @@ def test_health_tracker_rate_age_and_stale_from_arrival_times():
     assert s.stale and s.rate_hz == 0.0
     h.add_errors(2, "bad frame")
     assert h.snapshot(112.5).decode_errors == 2 and h.snapshot(112.5).detail == "bad frame"
-    with pytest.raises(ValueError, match="dvl: stale_s must be > 0"):
+    with pytest.raises(ValueError, match=r"^dvl.stale_s: 0 is out of bounds \(0, 60\] s$"):
         HealthTracker("dvl", stale_s=0)
 
 

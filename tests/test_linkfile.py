@@ -87,7 +87,7 @@ def test_readme_example_is_a_valid_link_file():
     (('poll_hz = 10', 'poll_hz = 0'), r"\[depth\] poll_hz: 0 is out of bounds \(0, 50\] Hz"),
     (('rate = 2', 'rate = 3'), r"\[sonar\] rate: 3.0 is not one of 2, 5, 10, 15, 40"),
     (('kind = "oculus"', 'kind = "gemini"'), r"\[sonar\] kind: 'gemini' is not one of 'oculus', 'glf'"),
-    (('N_full = 8.0', 'N_full = -8.0'), r"\[autopilot\] N_full: -8 is not > 0"),
+    (('N_full = 8.0', 'N_full = -8.0'), r"\[autopilot\] N_full: -8 is out of bounds \(0, 10000\] N m"),
     (('target_system = 1', 'target_system = 0'), r"\[autopilot\] target_system: 0 is out of bounds \[1, 255\]"),
     (('mounting_deg = 45.0', 'mounting = 45.0'), r"\[dvl\] unknown key 'mounting' \(expected one of: port, format"),
     (('url = "udpin:0.0.0.0:14550"', ''), r"\[autopilot\] url: missing \(required\)"),

@@ -16,6 +16,10 @@ import threading
 from collections import deque
 
 from core.messages import LinkHealth
+from core.validate import bounded
+
+#: Longest ``stale_s`` a device may be given, s: a device silent for a minute is gone.
+STALE_S_MAX = 60.0
 
 
 class LinkError(RuntimeError):
@@ -36,10 +40,8 @@ class HealthTracker:
     """
 
     def __init__(self, name: str, stale_s: float, window_s: float = 3.0) -> None:
-        if not stale_s > 0:
-            raise ValueError(f"{name}: stale_s must be > 0, got {stale_s!r}")
         self.name = name
-        self.stale_s = float(stale_s)
+        self.stale_s = bounded(f"{name}.stale_s", stale_s, 0.0, STALE_S_MAX, lo_open=True, unit="s")
         self.window_s = float(window_s)
         self._lock = threading.Lock()
         self._arrivals: deque[float] = deque()

@@ -22,6 +22,7 @@ from core.protocols import DecodeError
 from core.protocols.keller import (CH_P1, CH_TOB1, EXC_NOT_INITIALISED, F48_INIT, F73_READ_FLOAT,
                                    KellerReply, KellerStream, encode_f48_request, encode_f73_request,
                                    to_depth_sample)
+from core.validate import bounded, integer
 
 
 class KellerDepthDriver(SampleBuffer):
@@ -57,11 +58,8 @@ class KellerDepthDriver(SampleBuffer):
                  rho: float = 998.0, p_atm_bar: float = 1.01325, poll_hz: float = 10.0,
                  tob1_every: int = 10, stale_s: float = 0.5, reply_timeout_s: float = 0.2,
                  **kw) -> None:
-        if not 0 < poll_hz <= 50:
-            raise ValueError(f"depth: poll_hz must be in (0, 50], got {poll_hz!r}")
-        if not (isinstance(address, int) and 0 <= address <= 255):
-            raise ValueError(f"depth: address must be an integer 0-255, got {address!r}")
-        self.address = address
+        poll_hz = bounded("depth.poll_hz", poll_hz, 0.0, 50.0, lo_open=True, unit="Hz")
+        self.address = integer("depth.address", address, 0, 255)
         self.echo = bool(echo)
         self.rho = float(rho)
         self.p_atm_bar = float(p_atm_bar)

@@ -11,6 +11,7 @@ import importlib
 
 from core.drivers.serial_port import StreamingSerialDevice
 from core.messages import DvlSample
+from core.validate import choice, number
 
 FORMATS = ("pd0", "pd6")
 
@@ -36,14 +37,13 @@ class DvlDriver(StreamingSerialDevice):
 
     def __init__(self, path: str, baud: int = 115200, fmt: str = "pd0", mounting_deg: float = 0.0,
                  stale_s: float = 1.0, **kw) -> None:
-        if fmt not in FORMATS:
-            raise ValueError(f"dvl: format must be one of {', '.join(FORMATS)}, got {fmt!r}")
+        choice("dvl.format", fmt, FORMATS)
         try:
             self.codec = importlib.import_module(f"core.protocols.{fmt}")
         except ImportError as e:
             raise ValueError(f"dvl: format {fmt!r} has no codec (core.protocols.{fmt}: {e})") from e
         self.fmt = fmt
-        self.mounting_deg = float(mounting_deg)
+        self.mounting_deg = number("dvl.mounting_deg", mounting_deg)
         super().__init__(path, baud, stale_s, **kw)
 
     def _new_stream(self):

@@ -10,6 +10,7 @@ from __future__ import annotations
 from core.drivers.serial_port import SerialPort, StreamingSerialDevice
 from core.messages import GyroSample
 from core.protocols.dsp3000 import Dsp3000Stream, GyroRecord, encode_command, to_gyro_sample
+from core.validate import choice
 
 
 class GyroDriver(StreamingSerialDevice):
@@ -31,9 +32,7 @@ class GyroDriver(StreamingSerialDevice):
 
     def __init__(self, path: str, baud: int = 38400, sign: float = 1.0, stale_s: float = 0.1,
                  **kw) -> None:
-        if sign not in (1, -1, 1.0, -1.0):
-            raise ValueError(f"gyro: sign must be +1 or -1, got {sign!r}")
-        self.sign = float(sign)
+        self.sign = float(choice("gyro.sign", sign, (1, -1)))
         super().__init__(path, baud, stale_s, **kw)
 
     def _new_stream(self) -> Dsp3000Stream:

@@ -41,6 +41,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from core.drivers import HealthTracker, LinkError
 from core.messages import AttitudeSample, AutopilotState, DepthSample, LinkHealth
+from core.validate import bounded, positive
 
 #: The dialect both ends speak: ArduPilot's, MAVLink 2 framing (docs/PROTOCOLS.md §5.1).
 DIALECT = "ardupilotmega"
@@ -112,9 +113,7 @@ class ManualScaling:
 
     def __post_init__(self) -> None:
         for k in ("X_full", "Y_full", "Z_full", "N_full"):
-            v = getattr(self, k)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise ValueError(f"ManualScaling.{k} must be a finite number > 0, got {v!r}")
+            positive(f"ManualScaling.{k}", getattr(self, k))
 
     def to_manual(self, tau: np.ndarray) -> tuple[int, int, int, int]:
         """Map tau = (X, Y, Z, N) (N, N m), shape (4,), to MANUAL_CONTROL (x, y, z, r)."""
@@ -179,8 +178,7 @@ class MavlinkAutopilot:
                  heartbeat_timeout_s: float = 3.0, command_timeout_s: float = 1.0,
                  rho: float = 1000.0, p_atm_bar: float = 1.01325,
                  clock: Callable[[], float] = time.monotonic) -> None:
-        if manual_hz < 10.0:
-            raise ValueError(f"manual_hz must be >= 10 Hz (ArduSub pilot input), got {manual_hz}")
+        bounded("manual_hz", manual_hz, 10.0, math.inf, unit="Hz")  # ArduSub pilot input >= 10 Hz
         if signing_key is not None and len(signing_key) != 32:
             raise ValueError(f"signing key must be 32 bytes, got {len(signing_key)}")
         self.url = url

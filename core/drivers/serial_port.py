@@ -18,6 +18,10 @@ from collections.abc import Callable
 import serial
 
 from core.drivers import HealthTracker, LinkError, SampleBuffer
+from core.validate import integer
+
+#: Baud rates a serial device may be given (8N1): from teleprinter speed to 4 Mbaud USB adapters.
+BAUD_MIN, BAUD_MAX = 50, 4_000_000
 
 
 class SerialPort:
@@ -42,10 +46,8 @@ class SerialPort:
     def __init__(self, path: str, baud: int, on_bytes: Callable[[bytes, float], None],
                  health: HealthTracker, on_open: Callable[["SerialPort"], None] | None = None,
                  backoff_s: float = 0.05, backoff_max_s: float = 1.0, read_timeout_s: float = 0.02) -> None:
-        if not isinstance(baud, int) or baud <= 0:
-            raise ValueError(f"serial port {path}: baud must be a positive integer, got {baud!r}")
         self.path = path
-        self.baud = baud
+        self.baud = integer(f"{health.name}.baud", baud, BAUD_MIN, BAUD_MAX)
         self.on_bytes = on_bytes
         self.on_open = on_open
         self.health = health

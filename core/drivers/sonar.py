@@ -18,10 +18,13 @@ import time
 from typing import Callable
 
 from core.drivers import SampleBuffer
+from core.validate import choice
 from core.protocols.oculus import OculusPing, OculusStream, encode_simple_fire, to_sonar_frame
 
 #: SimpleFire pingRate code by rate in Hz.
 PING_RATE_CODE = {10.0: 0, 15.0: 1, 40.0: 2, 5.0: 3, 2.0: 4}
+#: The ping rates an Oculus takes, Hz.
+RATES_HZ = tuple(sorted(int(r) for r in PING_RATE_CODE))
 FLAG_RANGE_IN_M, FLAG_SIMPLE_RETURN = 0x01, 0x08
 
 
@@ -53,8 +56,7 @@ class OculusClient(SampleBuffer):
                  stale_s: float = 2.0, fire_every_s: float = 1.0, backoff_s: float = 0.1,
                  backoff_max_s: float = 2.0, connect_timeout_s: float = 1.0,
                  clock: Callable[[], float] = time.monotonic) -> None:
-        if float(rate) not in PING_RATE_CODE:
-            raise ValueError(f"sonar: rate must be one of 2, 5, 10, 15, 40 Hz, got {rate!r}")
+        choice("sonar.rate", rate, RATES_HZ)
         self.host, self.port = host, int(port)
         self.fire = encode_simple_fire(master_mode=master_mode, ping_rate=PING_RATE_CODE[float(rate)],
                                        range_m=float(range_m), gain_percent=float(gain_pct),
