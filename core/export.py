@@ -22,6 +22,11 @@ record's core time ``t`` in ns. Topics:
 A record of another kind goes to ``/sonarservo/<kind>`` as it is. ``header`` and ``summary``
 become MCAP metadata records (values as JSON text, strings as they are).
 
+A recording damaged by a full disk or a power cut still exports: a line that holds no
+record is skipped with a warning naming its line and byte offset, and a recording cut
+mid-line is exported up to its last whole record, with a warning saying where it stopped
+(:mod:`core.recorder`); only a recording with no record at all fails.
+
 The MCAP container, chunking, compression and index are the ``mcap`` package's (Foxglove's
 writer). The output is written to a temporary file beside OUT and renamed at the end, so a
 failed export leaves no OUT behind.
@@ -37,7 +42,9 @@ import re
 import secrets
 import sys
 from pathlib import Path
-from typing import IO, Any, Iterator
+from typing import IO, Any, Callable, Iterator
+
+from core.recorder import Damage, RecordingError, iter_records
 
 PREFIX = "/sonarservo"
 FRAME = "sonar"
@@ -53,6 +60,9 @@ UNKNOWN, DEBUG, INFO, WARNING, ERROR, FATAL = range(6)
 ALERT_LEVELS = {"debug": DEBUG, "info": INFO, "warn": WARNING, "warning": WARNING,
                 "error": ERROR, "alarm": ERROR, "fatal": FATAL}
 MODE_LEVELS = {"FAILSAFE": ERROR, "LOST WALL": WARNING}
+#: Damaged-line warnings printed by ``sonarservo export`` before only a count is (a cut end
+#: is always printed).
+MAX_WARNINGS_SHOWN = 20
 
 
 class ExportError(ValueError):
@@ -190,45 +200,14 @@ def _generic_schema(kind: str) -> dict:
 
 # ----------------------------------------------------------------------------------------------
 # reading
-def _constant_as_null(name: str) -> None:
-    return None                       # NaN / Infinity literals (the recorder writes null)
-
-
-def read_records(path: str | Path) -> Iterator[tuple[int, dict]]:
-    """(line number, record) for every non-blank line; :class:`ExportError` naming the line
-    for one that is not a JSON object with a finite, non-negative number ``t`` and a string
-    ``kind``."""
-    name = str(path)
+def read_records(path: str | Path, on_damage: Callable[[Damage], None] | None = None) -> Iterator[tuple[int, dict]]:
+    """(line number, record) for every record (:func:`core.recorder.iter_records`: damaged
+    lines are skipped and a recording cut mid-line is read up to its last whole record, each
+    reported to ``on_damage``); :class:`ExportError` for a file that cannot be read."""
     try:
-        fh: IO[str] = open(path, encoding="utf-8")
-    except FileNotFoundError:
-        raise ExportError(f"{name}: no such file") from None
-    except IsADirectoryError:
-        raise ExportError(f"{name}: is a directory") from None
-    except OSError as exc:
-        raise ExportError(f"{name}: cannot read: {exc.strerror or exc}") from None
-    with fh:
-        try:
-            for n, line in enumerate(fh, 1):
-                if not line.strip():
-                    continue
-                try:
-                    rec = json.loads(line, parse_constant=_constant_as_null)
-                except json.JSONDecodeError as exc:
-                    raise ExportError(f"{name}: line {n}: not JSON ({exc.msg})") from None
-                if not isinstance(rec, dict):
-                    raise ExportError(f"{name}: line {n}: not a JSON object")
-                for key in ("t", "kind"):
-                    if key not in rec:
-                        raise ExportError(f"{name}: line {n}: record has no '{key}'")
-                t = rec["t"]
-                if isinstance(t, bool) or not isinstance(t, (int, float)) or not math.isfinite(t) or t < 0:
-                    raise ExportError(f"{name}: line {n}: 't' is {t!r}, not a non-negative number of seconds")
-                if not isinstance(rec["kind"], str) or not rec["kind"]:
-                    raise ExportError(f"{name}: line {n}: 'kind' is {rec['kind']!r}, not a name")
-                yield n, rec
-        except UnicodeDecodeError as exc:
-            raise ExportError(f"{name}: not UTF-8 text ({exc.reason})") from None
+        yield from iter_records(path, on_damage)
+    except RecordingError as exc:
+        raise ExportError(str(exc)) from None
 
 
 # ----------------------------------------------------------------------------------------------
@@ -430,21 +409,31 @@ class _Out:
             self.message(kind, ns, {k: v for k, v in rec.items() if k != "kind"})
 
 
-def export_recording(recording: str | Path, out: str | Path, source: str | None = None) -> dict[str, int]:
+def export_recording(recording: str | Path, out: str | Path, source: str | None = None,
+                     on_damage: Callable[[Damage], None] | None = None) -> dict[str, int]:
     """Write the recording as MCAP to ``out`` (atomically: a temporary file beside it, renamed
     when complete). ``source`` is the name the Log messages give as their ``file`` (default:
-    the recording's). Returns the message count per topic; :class:`ExportError` on bad input
-    or an unwritable ``out``."""
+    the recording's). Damaged lines are skipped and a recording cut mid-line is exported up
+    to its last whole record, each reported to ``on_damage`` (:mod:`core.recorder`). Returns
+    the message count per topic; :class:`ExportError` for an unreadable recording, one with no
+    record at all, or an unwritable ``out``."""
     src, dst = Path(recording), Path(out)
     if dst.exists() and src.exists() and os.path.samefile(src, dst):
         raise ExportError(f"{dst}: is the recording itself")
     if dst.is_dir():
         raise ExportError(f"{dst}: is a directory")
     source = str(recording) if source is None else source
-    records = read_records(src)
-    first = next(records, None)                # the input's first error before any output
+    damaged: list[Damage] = []
+
+    def note(d: Damage) -> None:
+        damaged.append(d)
+        if on_damage is not None:
+            on_damage(d)
+    records = read_records(src, note)
+    first = next(records, None)                # an unreadable input fails before any output
     if first is None:
-        raise ExportError(f"{src}: no records")
+        raise ExportError(f"{src}: no records" + (f" ({len(damaged)} damaged lines, the first: {damaged[0]})"
+                                                  if damaged else ""))
     parent = dst.parent if str(dst.parent) else Path(".")
     tmp = str(parent / f".{dst.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
     try:
@@ -505,11 +494,20 @@ def main(argv: list[str] | None = None) -> int:
         args = ap.parse_args(argv)
     except SystemExit as e:  # argparse already printed the usage error
         return int(e.code or 0)
+    shown = 0
+
+    def warn(d: Damage) -> None:
+        nonlocal shown
+        shown += 1
+        if shown <= MAX_WARNINGS_SHOWN or d.cut:
+            print(f"sonarservo export: {args.recording}: warning: {d}", file=sys.stderr)
     try:
-        counts = export_recording(args.recording, args.out)
+        counts = export_recording(args.recording, args.out, on_damage=warn)
     except ExportError as exc:
         print(f"sonarservo export: {exc}", file=sys.stderr)
         return 2
+    if shown > MAX_WARNINGS_SHOWN:
+        print(f"sonarservo export: {args.recording}: {shown} damaged lines in all", file=sys.stderr)
     total = sum(counts.values())
     print(f"{args.out}: {total} messages ("
           + ", ".join(f"{t.removeprefix(PREFIX + '/')} {c}" for t, c in sorted(counts.items())) + ")")

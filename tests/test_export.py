@@ -13,7 +13,7 @@ import pytest
 from mcap.reader import make_reader
 
 from core.export import export_recording
-from core.recorder import read_log
+from core.recorder import Damage, RecordingWarning, iter_records, read_log
 from sim.experiments.run import run_scenario
 from sim.scenario import load_scenario
 
@@ -170,26 +170,167 @@ def test_cli_exports_a_good_recording(run, tmp_path):
 @pytest.mark.parametrize("bad,needle", [
     (None, "no such file"),
     ("", "no records"),
-    ('{"t": 20.5, "kind": "tick"\n', "line 51: not JSON"),
-    ('\n{"kind": "tick", "mode": "SERVOING"}\n', "line 52: record has no 't'"),
-    ('{"t": 20.5, "mode": "SERVOING"}\n', "line 51: record has no 'kind'"),
-    ('{"t": null, "kind": "tick"}\n', "line 51: 't' is None, not a non-negative number"),
+    ("\x00\xff\x17 not a recording\n{]\n", "no records (2 damaged lines, the first: line 1 (byte 0): skipped: not UTF-8"),
 ])
-def test_cli_bad_input_one_line_rc2_and_no_output(run, tmp_path, bad, needle):
-    """After 50 good lines (the export has begun), a bad line fails it with no OUT left."""
+def test_cli_unreadable_input_one_line_rc2_and_no_output(run, tmp_path, bad, needle):
+    """No file, an empty one, or one with no record at all: one line, exit 2, no OUT left."""
     rec = tmp_path / "bad.jsonl"
-    if bad:
-        rec.write_text("".join(run["rec"].read_text().splitlines(keepends=True)[:50]) + bad)
-    elif bad is not None:
-        rec.write_text("")
+    if bad is not None:
+        rec.write_bytes(bad.encode("latin-1"))
     out = tmp_path / "out.mcap"
     p = _cli(str(rec), str(out))
     assert p.returncode == 2
-    err = p.stderr.strip()
-    assert len(err.splitlines()) == 1 and "Traceback" not in p.stderr
-    assert err.startswith(f"sonarservo export: {rec}: ") and needle in err
+    err = p.stderr.strip().splitlines()
+    assert "Traceback" not in p.stderr and err[-1].startswith(f"sonarservo export: {rec}: ") and needle in err[-1]
     assert not out.exists()
     assert sorted(f.name for f in tmp_path.iterdir()) == ([] if bad is None else ["bad.jsonl"])
+
+
+def _lines_of(path: Path) -> list[bytes]:
+    return path.read_bytes().splitlines(keepends=True)
+
+
+@pytest.mark.parametrize("bad,problem", [
+    ('{"t": 20.5, "kind": "tick"\n', "not JSON"),
+    ('{"kind": "tick", "mode": "SERVOING"}\n', "record has no 't'"),
+    ('{"t": 20.5, "mode": "SERVOING"}\n', "record has no 'kind'"),
+    ('{"t": null, "kind": "tick"}\n', "'t' is None, not a non-negative number"),
+    ('\xff\xfe{"t": 1}\n', "not UTF-8 text"),
+])
+def test_cli_damaged_line_in_the_middle_is_skipped_with_a_warning_naming_line_and_byte(run, tmp_path, bad, problem):
+    """A line 51 that holds no record (a torn write, bit rot) is skipped: the export goes on
+    with every other record and says which line, at which byte, and why."""
+    lines = _lines_of(run["rec"])
+    rec = tmp_path / "damaged.jsonl"
+    rec.write_bytes(b"".join(lines[:50]) + bad.encode("latin-1") + b"".join(lines[50:]))
+    out = tmp_path / "out.mcap"
+    p = _cli(str(rec), str(out))
+    assert p.returncode == 0, p.stderr
+    offset = sum(len(x) for x in lines[:50])
+    assert p.stderr.splitlines() == [f"sonarservo export: {rec}: warning: line 51 (byte {offset}): skipped: "
+                                     + p.stderr.split("skipped: ", 1)[1].strip()]
+    assert problem in p.stderr
+    assert _without_file_line(_read(out)[2]) == _without_file_line(run["read"][2])  # only the damage is gone
+
+
+def _without_file_line(msgs):
+    """The messages without the Log's file and line (the lines after a removed one shift)."""
+    return [(t, s, ns, {k: v for k, v in m.items() if k not in ("file", "line")}) for t, s, ns, m in msgs]
+
+
+def test_cli_recording_cut_mid_line_exports_up_to_the_last_whole_record(run, tmp_path):
+    """A power cut in the middle of line 500: lines 1-499 export, and the warning says where."""
+    lines = _lines_of(run["rec"])
+    offset = sum(len(x) for x in lines[:499])
+    rec = tmp_path / "cut.jsonl"
+    rec.write_bytes(b"".join(lines[:499]) + lines[499][:len(lines[499]) // 2])
+    out = tmp_path / "out.mcap"
+    p = _cli(str(rec), str(out))
+    assert p.returncode == 0, p.stderr
+    assert (f"sonarservo export: {rec}: warning: line 500 (byte {offset}): the recording ends inside this "
+            f"line (cut short after {len(lines[499]) // 2} bytes, not JSON") in p.stderr
+    assert "read up to the last whole record, 499 records kept" in p.stderr
+    whole = tmp_path / "whole.jsonl"
+    whole.write_bytes(b"".join(lines[:499]))
+    assert export_recording(whole, tmp_path / "whole.mcap", source=str(rec)) == \
+        {t: c for t, c in Counter(m[0] for m in _read(out)[2]).items()}
+    assert _read(out)[2] == _read(tmp_path / "whole.mcap")[2]
+
+
+@pytest.fixture(scope="module")
+def calm5(tmp_path_factory):
+    """A small real recording: `sonarservo run paper-calm --duration 5 --record`."""
+    rec = tmp_path_factory.mktemp("calm5") / "calm5.jsonl"
+    p = subprocess.run([sys.executable, "-m", "sonarservo", "run", "paper-calm", "--duration", "5",
+                        "--record", str(rec)], cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    return rec
+
+
+def _expected_after_cut(lines: list[bytes], c: int) -> tuple[int, tuple[int, int] | None]:
+    """Whole records in the first ``c`` bytes, and (line, offset) of the line cut inside (None
+    if the cut falls on a line end, or just before a newline: that record is whole)."""
+    start = 0
+    for k, line in enumerate(lines):
+        body = len(line.rstrip(b"\n"))
+        if c <= start:
+            return k, None
+        if c < start + body:
+            return k, (k + 1, start)
+        start += len(line)
+        if c < start:  # cut between the closing brace and the newline: the record is whole
+            return k + 1, None
+    return len(lines), None
+
+
+def _read_cut(path: Path, data: bytes) -> tuple[list[dict], list[Damage]]:
+    path.write_bytes(data)
+    damage: list[Damage] = []
+    return [r for _, r in iter_records(path, damage.append)], damage
+
+
+def test_truncation_at_every_byte_keeps_every_whole_record_and_names_the_cut(calm5, tmp_path):
+    """The header, the first ticks, a fix, each mode change, the command and the summary of
+    the real 5 s recording, in order (9 lines, about 7 kB): cut after every byte, the reader returns exactly
+    the records wholly before the cut and, for a cut inside a line, one Damage naming that
+    line and its byte offset; never an exception."""
+    lines = _lines_of(calm5)
+    kinds = [json.loads(x)["kind"] for x in lines]
+    ticks = [i for i, k in enumerate(kinds) if k == "tick"][:3]
+    pick = sorted({0, *ticks, kinds.index("fix"), kinds.index("command"), len(lines) - 1}
+                  | {i for i, k in enumerate(kinds) if k == "mode"})
+    small = [lines[i] for i in pick]
+    full = [json.loads(x) for x in small]
+    data = b"".join(small)
+    path = tmp_path / "cut.jsonl"
+    for c in range(len(data) + 1):
+        recs, damage = _read_cut(path, data[:c])
+        n, cut = _expected_after_cut(small, c)
+        assert recs == full[:n], c
+        if cut is None:
+            assert damage == [], c
+        else:
+            assert [(d.line, d.offset, d.cut, d.kept) for d in damage] == [(cut[0], cut[1], True, n)], c
+
+
+def test_truncation_inside_every_line_of_a_5_s_recording(calm5, tmp_path):
+    """The whole real recording (265 lines) cut in the middle of each line and just before
+    each newline: the records before the cut survive; a mid-line cut is one Damage."""
+    lines = _lines_of(calm5)
+    data = b"".join(lines)
+    full = [json.loads(x) for x in lines]
+    path = tmp_path / "cut.jsonl"
+    start = 0
+    for k, line in enumerate(lines):
+        for c in (start + len(line) // 2, start + len(line) - 1):
+            recs, damage = _read_cut(path, data[:c])
+            whole = c == start + len(line) - 1
+            assert recs == full[:k + 1 if whole else k]
+            assert [(d.line, d.offset) for d in damage] == ([] if whole else [(k + 1, start)])
+        start += len(line)
+
+
+def test_read_log_warns_and_keeps_the_rest(calm5, tmp_path):
+    lines = _lines_of(calm5)
+    rec = tmp_path / "r.jsonl"
+    rec.write_bytes(b"".join(lines[:10]) + b"garbage\n" + b"".join(lines[10:20]) + lines[20][:7])
+    with pytest.warns(RecordingWarning) as w:
+        log = read_log(rec)
+    assert log == [json.loads(x) for x in lines[:20]]
+    msgs = [str(x.message) for x in w]
+    assert msgs[0] == f"{rec}: line 11 (byte {sum(map(len, lines[:10]))}): skipped: not JSON (Expecting value)"
+    assert msgs[1].startswith(f"{rec}: line 22 (byte {sum(map(len, lines[:20])) + 8}): the recording ends inside")
+
+
+def test_a_line_over_the_length_limit_is_damage(tmp_path, monkeypatch):
+    import core.recorder as recorder
+    monkeypatch.setattr(recorder, "MAX_LINE_BYTES", 1000)
+    rec = tmp_path / "long.jsonl"
+    rec.write_bytes(b'{"t": 0, "kind": "a"}\n' + b"x" * 5000 + b'\n{"t": 1, "kind": "b"}\n' + b"y" * 3000)
+    damage: list[Damage] = []
+    assert [r["kind"] for _, r in iter_records(rec, damage.append)] == ["a", "b"]
+    assert [(d.line, d.offset, d.cut, d.problem) for d in damage] == [
+        (2, 22, False, "longer than 1000 bytes"), (4, 22 + 5001 + 22, True, "cut short after 3000 bytes, longer than 1000 bytes")]
 
 
 def test_core_session_recorded_with_record_exports_to_mcap(tmp_path):
