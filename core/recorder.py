@@ -15,6 +15,7 @@ memory stays bounded whatever the file holds.
 """
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import warnings
@@ -183,8 +184,10 @@ def _lines(fh: BinaryIO) -> Iterator[tuple[int, int, bytes, bool]]:
         offset += n
 
 
-def iter_records(path: str | Path, on_damage: Callable[[Damage], None] | None = None) -> Iterator[tuple[int, dict]]:
-    """(line number, record) for every record of a recording, in file order.
+def iter_records(path: str | Path | BinaryIO, on_damage: Callable[[Damage], None] | None = None
+                 ) -> Iterator[tuple[int, dict]]:
+    """(line number, record) for every record of a recording (a path, or an open binary
+    file), in file order.
 
     Blank lines are passed over; a damaged line is skipped and a recording cut mid-line is
     read up to its last whole record, each reported to ``on_damage`` (module docstring).
@@ -194,9 +197,9 @@ def iter_records(path: str | Path, on_damage: Callable[[Damage], None] | None = 
     RecordingError
         The file cannot be opened or read (named).
     """
-    name = str(path)
+    name = str(getattr(path, "name", "<file>") if hasattr(path, "readline") else path)
     try:
-        fh = open(path, "rb")
+        fh = contextlib.nullcontext(path) if hasattr(path, "readline") else open(path, "rb")
     except FileNotFoundError:
         raise RecordingError(f"{name}: no such file") from None
     except IsADirectoryError:
@@ -204,9 +207,9 @@ def iter_records(path: str | Path, on_damage: Callable[[Damage], None] | None = 
     except OSError as exc:
         raise RecordingError(f"{name}: cannot read: {exc.strerror or exc}") from None
     kept = 0
-    with fh:
+    with fh as f:
         try:
-            for n, (offset, size, raw, whole) in enumerate(_lines(fh), 1):
+            for n, (offset, size, raw, whole) in enumerate(_lines(f), 1):
                 if size - whole > MAX_LINE_BYTES:
                     problem, rec = f"longer than {MAX_LINE_BYTES} bytes", None
                 elif not raw.strip():

@@ -1,6 +1,7 @@
 """sonarservo export / run --mcap: a real lockstep run's recording as MCAP, read back with mcap's reader."""
 from __future__ import annotations
 
+import io
 import json
 import math
 import subprocess
@@ -263,10 +264,9 @@ def _expected_after_cut(lines: list[bytes], c: int) -> tuple[int, tuple[int, int
     return len(lines), None
 
 
-def _read_cut(path: Path, data: bytes) -> tuple[list[dict], list[Damage]]:
-    path.write_bytes(data)
+def _read_cut(data: bytes) -> tuple[list[dict], list[Damage]]:
     damage: list[Damage] = []
-    return [r for _, r in iter_records(path, damage.append)], damage
+    return [r for _, r in iter_records(io.BytesIO(data), damage.append)], damage
 
 
 def test_truncation_at_every_byte_keeps_every_whole_record_and_names_the_cut(calm5, tmp_path):
@@ -282,9 +282,8 @@ def test_truncation_at_every_byte_keeps_every_whole_record_and_names_the_cut(cal
     small = [lines[i] for i in pick]
     full = [json.loads(x) for x in small]
     data = b"".join(small)
-    path = tmp_path / "cut.jsonl"
     for c in range(len(data) + 1):
-        recs, damage = _read_cut(path, data[:c])
+        recs, damage = _read_cut(data[:c])
         n, cut = _expected_after_cut(small, c)
         assert recs == full[:n], c
         if cut is None:
@@ -299,11 +298,10 @@ def test_truncation_inside_every_line_of_a_5_s_recording(calm5, tmp_path):
     lines = _lines_of(calm5)
     data = b"".join(lines)
     full = [json.loads(x) for x in lines]
-    path = tmp_path / "cut.jsonl"
     start = 0
     for k, line in enumerate(lines):
         for c in (start + len(line) // 2, start + len(line) - 1):
-            recs, damage = _read_cut(path, data[:c])
+            recs, damage = _read_cut(data[:c])
             whole = c == start + len(line) - 1
             assert recs == full[:k + 1 if whole else k]
             assert [(d.line, d.offset) for d in damage] == ([] if whole else [(k + 1, start)])
