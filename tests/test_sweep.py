@@ -236,3 +236,57 @@ def test_bad_input_through_the_installed_command_has_no_traceback():
                           cwd=REPO, capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2 and proc.stdout == ""
     assert proc.stderr == "sonarservo sweep: argument --lhs: 'abc' is not a positive integer\n"
+
+
+# ---------------------------------------------------------------- the Dask path (sim.experiments.executor)
+_TIMING_KEYS = ("wall_time_s", "realtime_factor", "cpu_time_s", "realtime_factor_cpu")
+
+
+def _metrics(results) -> list[list[dict]]:
+    return [[{k: v for k, v in run.summary.items() if k not in _TIMING_KEYS} for run in r.runs]
+            for r in results]
+
+
+@pytest.fixture(scope="module")
+def dask_cluster():
+    """A real Dask scheduler on loopback TCP with two single-threaded worker processes."""
+    distributed = pytest.importorskip("distributed")
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  dashboard_address=None, protocol="tcp") as cluster:
+        yield cluster
+
+
+def test_sweep_on_a_dask_cluster_gives_the_same_runs_as_in_this_process(dask_cluster):
+    sc = load_scenario("paper-calm")
+    cases = single_cases([sweep.factor("linear_damping")])
+    seen = []
+    on_dask = sweep.run_sweep(sc, cases, [1, 2], PAPER_BOUNDS["paper-calm"], 8.0,
+                              scheduler=dask_cluster.scheduler_address,
+                              progress=lambda done, total, case, run: seen.append((done, total, case.label, run.seed)))
+    here = sweep.run_sweep(sc, cases, [1, 2], PAPER_BOUNDS["paper-calm"], 8.0, jobs=1)
+    assert _metrics(on_dask) == _metrics(here)
+    assert [r.case.label for r in on_dask] == ["nominal", "linear damping x0.3", "linear damping x3"]
+    assert sorted(d for d, *_ in seen) == list(range(1, 7)) and {t for _, t, *_ in seen} == {6}
+    assert sorted((label, seed) for *_, label, seed in seen) == sorted((c.label, s) for c in cases for s in (1, 2))
+
+
+def test_sweep_command_with_scheduler_runs_on_the_cluster(dask_cluster, tmp_path):
+    js = tmp_path / "sweep.json"
+    addr = dask_cluster.scheduler_address
+    proc = subprocess.run([sys.executable, "-m", "sonarservo", "sweep", "paper-calm", "--single",
+                           "--factors", "buoyancy", "--duration", "8", "--scheduler", addr, "--json", str(js)],
+                          cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert f"Dask at {addr}" in proc.stdout and "3 runs in" in proc.stdout
+    doc = json.loads(js.read_text())
+    assert [c["label"] for c in doc["cases"]] == ["nominal", "buoyancy -2 N", "buoyancy +2 N"]
+    assert all(c["seeds"][0]["summary"]["duration_s"] == 8.0 for c in doc["cases"])
+
+
+def test_sweep_with_an_unreachable_scheduler_exits_2_naming_it(monkeypatch, capsys):
+    from sim.experiments import executor
+    monkeypatch.setattr(executor, "CONNECT_TIMEOUT_S", 0.5)
+    assert sweep.main(["paper-calm", "--factors", "mass", "--duration", "5",
+                       "--scheduler", "tcp://127.0.0.1:9"]) == 2
+    err = capsys.readouterr().err.splitlines()
+    assert err[-1].startswith("sonarservo sweep: --scheduler: cannot connect to 'tcp://127.0.0.1:9'")

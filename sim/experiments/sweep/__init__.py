@@ -2,7 +2,7 @@
 
     sonarservo sweep SCENARIO [--single] [--lhs N] [--lhs-seed S] [--factors A,B,...]
                      [--seeds 1-3] [--duration S] [--bounds ex=0.05,epsi_deg=5,ez=0.03,eydot=0.005]
-                     [--json PATH|-] [--csv PATH] [--jobs N]
+                     [--json PATH|-] [--csv PATH] [--jobs N] [--scheduler ADDRESS]
 
 The controller keeps its nominal model (the reference set plus the scenario's ``[model]
 error``); only the TRUE simulated vehicle changes: each case merges its ``[vehicle]``

@@ -8,6 +8,7 @@ import sys
 import time
 from typing import Callable
 
+from sim.experiments.executor import ExecutorError
 from sim.experiments.sweep.cases import Case, lhs_cases, single_cases
 from sim.experiments.sweep.execute import run_sweep
 from sim.experiments.sweep.factors import FACTORS, FACTOR_NAMES, factor
@@ -103,6 +104,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--csv", metavar="PATH", default=None, help="write one row per case and seed")
     ap.add_argument("--jobs", type=_int_at_least(1, "--jobs"), default=1, metavar="N",
                     help="run cases in N processes (default 1)")
+    ap.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                    help="run the cases on a Dask distributed cluster instead (tcp://host:8786; its "
+                         "workers must have sonarservo installed); the results are the same")
     try:
         args = ap.parse_args(argv)
     except SystemExit as exc:  # -h, or a usage error already reported on one line
@@ -136,8 +140,9 @@ def main(argv: list[str] | None = None) -> int:
 
     dur = sc.duration_s if args.duration is None else args.duration
     to_stdout = args.json == "-"
+    where = f"Dask at {args.scheduler}" if args.scheduler else f"{args.jobs} job(s)"
     print(f"{PROG}: {sc.name}, {len(cases)} cases x {len(seeds)} seed(s) of {dur:g} s, "
-          f"{args.jobs} job(s); bounds ex {bounds.ex_max_m * 100:g} cm, epsi {bounds.epsi_max_deg:g} deg, "
+          f"{where}; bounds ex {bounds.ex_max_m * 100:g} cm, epsi {bounds.epsi_max_deg:g} deg, "
           f"ez {bounds.ez_max_m * 100:g} cm, eydot {bounds.eydot_max_mps * 1000:g} mm/s", file=sys.stderr)
 
     def progress(done: int, total: int, case: Case, run: SeedRun) -> None:
@@ -146,13 +151,17 @@ def main(argv: list[str] | None = None) -> int:
         print(f"  [{done}/{total}] {case.label}, seed {run.seed}: {what}", file=sys.stderr, flush=True)
 
     w0 = time.perf_counter()
-    results = run_sweep(sc, cases, seeds, bounds, args.duration, args.jobs, progress)
+    try:
+        results = run_sweep(sc, cases, seeds, bounds, args.duration, args.jobs, progress, args.scheduler)
+    except ExecutorError as exc:
+        print(f"{PROG}: {exc}", file=sys.stderr)
+        return 2
     wall = time.perf_counter() - w0
     doc = to_json(sc, results, seeds=seeds, bounds=bounds, factors=factors, duration=args.duration,
                   lhs_seed=args.lhs_seed if args.lhs is not None else None, wall_time_s=wall, jobs=args.jobs)
     report = (f"sweep {sc.name}  seeds {','.join(map(str, seeds))}  {dur:g} s runs (worst over seeds, "
               f"true state after settle)\n{format_table(results, factors)}\n{summary_line(results)}\n"
-              f"{len(cases) * len(seeds)} runs in {wall:.1f} s wall ({args.jobs} job(s))")
+              f"{len(cases) * len(seeds)} runs in {wall:.1f} s wall ({where})")
     try:
         if args.csv:
             write_csv(args.csv, results, factors, bounds)

@@ -1,11 +1,11 @@
-"""Running a sweep: each case and seed through sim.experiments.run, in parallel over --jobs."""
+"""Running a sweep: each case and seed through sim.experiments.run, on the one execution path
+(:mod:`sim.experiments.executor`: --jobs local processes or a Dask --scheduler)."""
 from __future__ import annotations
 
-import concurrent.futures
 import dataclasses
-import multiprocessing
 from typing import Any, Callable, Sequence
 
+from sim.experiments.executor import run_tasks
 from sim.experiments.run import run_scenario
 from sim.experiments.sweep.cases import Case
 from sim.experiments.sweep.scoring import Bounds, CaseResult, SeedRun, score
@@ -34,7 +34,8 @@ def _run_one(task: tuple[Any, Case, int, float | None]) -> SeedRun:
 
 def run_sweep(scenario: Any, cases: Sequence[Case], seeds: Sequence[int], bounds: Bounds,
               duration: float | None = None, jobs: int = 1,
-              progress: Callable[[int, int, Case, SeedRun], None] | None = None) -> list[CaseResult]:
+              progress: Callable[[int, int, Case, SeedRun], None] | None = None,
+              scheduler: str | None = None) -> list[CaseResult]:
     """Run every case for every seed and score it.
 
     Parameters
@@ -46,35 +47,24 @@ def run_sweep(scenario: Any, cases: Sequence[Case], seeds: Sequence[int], bounds
     duration : float, optional
         Simulated seconds per run (default the scenario's).
     jobs : int
-        Worker processes (1: in this process). The workers are spawned (not forked), so a
-        script that calls this with ``jobs > 1`` needs the ``if __name__ == "__main__":``
-        guard, as for any :mod:`multiprocessing` program; ``sonarservo sweep`` has it.
+        Worker processes (1: in this process), through :class:`sim.experiments.executor.Executor`
+        (spawned workers: a script calling this with ``jobs > 1`` needs the
+        ``if __name__ == "__main__":`` guard; ``sonarservo sweep`` has it).
     progress : callable, optional
         ``progress(done, total, case, run)`` after each run.
+    scheduler : str, optional
+        A Dask distributed scheduler's address (``tcp://host:8786``): the runs go there
+        instead of to local processes.
 
     Returns
     -------
-    list of CaseResult, in the order of ``cases``.
+    list of CaseResult, in the order of ``cases`` (the same whatever ``jobs`` or ``scheduler``).
     """
     tasks = [(scenario, c, int(s), duration) for c in cases for s in seeds]
-    out: list[SeedRun | None] = [None] * len(tasks)
-    if jobs <= 1 or len(tasks) <= 1:
-        for i, t in enumerate(tasks):
-            out[i] = _run_one(t)
-            if progress:
-                progress(i + 1, len(tasks), t[1], out[i])
-    else:
-        ctx = multiprocessing.get_context("spawn")  # no fork of a process with threads
-        with concurrent.futures.ProcessPoolExecutor(min(jobs, len(tasks)), mp_context=ctx) as ex:
-            futs = {ex.submit(_run_one, t): i for i, t in enumerate(tasks)}
-            try:
-                for n, fut in enumerate(concurrent.futures.as_completed(futs), 1):
-                    i = futs[fut]
-                    out[i] = fut.result()
-                    if progress:
-                        progress(n, len(tasks), tasks[i][1], out[i])
-            except BaseException:
-                ex.shutdown(wait=False, cancel_futures=True)
-                raise
+
+    def report(done: int, total: int, i: int, run: SeedRun) -> None:
+        progress(done, total, tasks[i][1], run)
+
+    out = run_tasks(_run_one, tasks, jobs, scheduler, report if progress else None)
     ns = len(seeds)
     return [score(c, out[i * ns:(i + 1) * ns], bounds) for i, c in enumerate(cases)]
