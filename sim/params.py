@@ -21,6 +21,7 @@ import math
 from typing import Any
 
 from core.fossen import SONAR_LEVER_ARM  # noqa: F401  (the sonar mount; its home is the core's)
+from core.validate import ParameterError, bounded, vector
 
 DEFAULT_PARAMS: dict[str, Any] = {
     "rho": 1000.0,
@@ -58,53 +59,101 @@ DEFAULT_PARAMS: dict[str, Any] = {
 #: Keys of :data:`DEFAULT_PARAMS` that are not in the reference JSON (true vehicle only).
 SIM_ONLY_KEYS: tuple[str, ...] = ("thrust_gain",)
 
-# key -> (vector length or None for a scalar, lower bound, lower bound strict?)
-_SPEC: dict[str, tuple[int | None, float | None, bool]] = {
-    "rho": (None, 0.0, True),
-    "g": (None, 0.0, True),
-    "m": (None, 0.0, True),
-    "Ix": (None, 0.0, True),
-    "Iy": (None, 0.0, True),
-    "Iz": (None, 0.0, True),
-    "r_bg": (3, None, False),
-    "r_bb": (3, None, False),
-    "buoy_excess_N": (None, None, False),
-    **{k: (None, 0.0, False) for k in (
+#: Physical bounds of every key (lo, hi, unit), SI, closed; a vector's bounds hold for each
+#: element (``tau_max``: factors of the reference limits, per axis). Masses, inertias and
+#: thrust limits within a factor 10 of the reference vehicle,
+#: added mass and damping from 0 (off) to 10x, water density from fresh to salt water, Earth's
+#: g. Beyond them the default 10 ms RK4 step of sim.dynamics is no longer stable (a 1e6 thrust
+#: gain or a 1e12 kg mass leaves it at once), so a scenario asking for one is refused.
+#: docs/SCENARIOS.md (scenario keys, [vehicle]) lists them.
+PARAM_BOUNDS: dict[str, tuple[float, float, str]] = {
+    "rho": (990.0, 1050.0, "kg/m^3"),
+    "g": (9.7, 9.9, "m/s^2"),
+    "m": (4.0, 400.0, "kg"),
+    "Ix": (0.15, 15.0, "kg m^2"),
+    "Iy": (0.16, 16.0, "kg m^2"),
+    "Iz": (0.18, 18.0, "kg m^2"),
+    "r_bg": (-0.2, 0.2, "m"),
+    "r_bb": (-0.2, 0.2, "m"),
+    "buoy_excess_N": (-20.0, 20.0, "N"),
+    **{k: (0.0, 10.0 * DEFAULT_PARAMS[k], "") for k in (
         "Xud", "Yvd", "Zwd", "Kpd", "Mqd", "Nrd",
         "Xu", "Yv", "Zw", "Kp", "Mq", "Nr",
         "Xuu", "Yvv", "Zww", "Kpp", "Mqq", "Nrr")},
-    "tau_max": (4, 0.0, True),
-    "T_thr": (None, 0.0, False),
-    "thrust_gain": (None, 0.0, True),
+    "tau_max": (0.1, 10.0, "x the reference, per axis"),
+    "T_thr": (0.0, 2.0, "s"),
+    "thrust_gain": (0.1, 3.0, ""),
 }
-assert set(_SPEC) == set(DEFAULT_PARAMS)
+assert set(PARAM_BOUNDS) == set(DEFAULT_PARAMS)
 
+#: Vectors: key -> length.
+_VECTORS = {"r_bg": 3, "r_bb": 3, "tau_max": 4}
 
-def _number(key: str, value: Any) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ValueError(f"{key}: {value!r} is not a number")
-    v = float(value)
-    if not math.isfinite(v):
-        raise ValueError(f"{key}: {value!r} is not finite")
-    return v
+#: Shortest thruster time constant the 10 ms step integrates stably, s (0 = no lag).
+T_THR_MIN = 0.02
+#: Least metacentric height BG = (r_bg - r_bb) z, m: CG at least this far below CB (at 0 the
+#: vehicle has no roll and pitch stiffness and tumbles under the controller's moments).
+BG_MIN = 0.01
+#: Largest static trim the CG/CB offsets may give, deg (atan(horizontal / vertical BG)).
+TRIM_MAX_DEG = 45.0
+#: Largest rate x step of the vehicle's fastest mode the RK4 step may see (its real-axis
+#: stability limit is 2.79); see :func:`_check_stiffness`.
+STIFFNESS_MAX = 2.5
 
 
 def _check_one(key: str, value: Any) -> Any:
-    n, lo, strict = _SPEC[key]
-    if n is None:
-        vals = (_number(key, value),)
-    else:
-        if isinstance(value, (str, bytes)) or not hasattr(value, "__len__"):
-            raise ValueError(f"{key}: expected a sequence of {n} numbers, got {value!r}")
-        if len(value) != n:
-            raise ValueError(f"{key}: expected {n} numbers, got {len(value)}")
-        vals = tuple(_number(f"{key}[{i}]", x) for i, x in enumerate(value))
-    if lo is not None:
-        for x in vals:
-            if (strict and x <= lo) or (not strict and x < lo):
-                rel = ">" if strict else ">="
-                raise ValueError(f"{key}: {value!r} must be {rel} {lo:g}")
-    return vals[0] if n is None else vals
+    lo, hi, unit = PARAM_BOUNDS[key]
+    if key == "tau_max":   # per axis, lo and hi are factors of the reference limits
+        return tuple(bounded(f"{key}[{i}]", v, lo * r, hi * r, unit="N m" if i == 3 else "N")
+                     for i, (v, r) in enumerate(zip(vector(key, value, 4), DEFAULT_PARAMS[key])))
+    if key in _VECTORS:
+        return tuple(bounded(f"{key}[{i}]", v, lo, hi, unit=unit)
+                     for i, v in enumerate(vector(key, value, _VECTORS[key])))
+    v = bounded(key, value, lo, hi, unit=unit)
+    if key == "T_thr" and 0.0 < v < T_THR_MIN:
+        raise ParameterError(f"T_thr: {v:g} s is below {T_THR_MIN:g} s, the shortest lag the "
+                             f"10 ms step integrates (0 turns the lag off)")
+    return v
+
+
+def _check_trim(p: dict[str, Any]) -> None:
+    """The CG/CB offsets together: upright (BG_MIN) and trimmed within TRIM_MAX_DEG."""
+    bg = [g - b for g, b in zip(p["r_bg"], p["r_bb"])]
+    if bg[2] < BG_MIN:
+        raise ParameterError(f"r_bg: CG {bg[2]:g} m below CB (r_bg[2] - r_bb[2]); it must be "
+                             f">= {BG_MIN:g} m or the vehicle has no roll and pitch stiffness")
+    trim = math.degrees(math.atan2(math.hypot(bg[0], bg[1]), bg[2]))
+    if trim > TRIM_MAX_DEG:
+        raise ParameterError(f"r_bg: the CG/CB offsets trim the vehicle {trim:.3g} deg "
+                             f"(atan(horizontal / vertical BG); at most {TRIM_MAX_DEG:g} deg)")
+
+
+def _check_stiffness(p: dict[str, Any]) -> None:
+    """Values in bounds may still combine into a vehicle faster than the default RK4 step
+    (sim.dynamics.DEFAULT_DT) integrates: per DOF, rigid plus added inertia M, the rates
+    D / M (linear damping), 2 sqrt(Dq F) / M (quadratic damping at the terminal speed under
+    the largest thrust F = thrust_gain x tau_max; roll and pitch are not driven) and, in roll
+    and pitch, sqrt(W BG / M) (the hydrostatic oscillation). The fastest times the step must stay
+    below :data:`STIFFNESS_MAX`."""
+    from sim.dynamics import DEFAULT_DT
+    W = p["m"] * p["g"]
+    bg = p["r_bg"][2] - p["r_bb"][2]
+    gain = p["thrust_gain"]
+    X, Y, Z, N = (gain * f for f in p["tau_max"])
+    dofs = (("surge", p["m"] + p["Xud"], p["Xu"], p["Xuu"], X, 0.0),
+            ("sway", p["m"] + p["Yvd"], p["Yv"], p["Yvv"], Y, 0.0),
+            ("heave", p["m"] + p["Zwd"], p["Zw"], p["Zww"], Z, 0.0),
+            ("roll", p["Ix"] + p["Kpd"], p["Kp"], p["Kpp"], 0.0, W * bg),
+            ("pitch", p["Iy"] + p["Mqd"], p["Mq"], p["Mqq"], 0.0, W * bg),
+            ("yaw", p["Iz"] + p["Nrd"], p["Nr"], p["Nrr"], N, 0.0))
+    for name, M, D, Dq, F, K in dofs:
+        rate = max(D / M, 2.0 * math.sqrt(Dq * F) / M, math.sqrt(K / M))
+        if rate * DEFAULT_DT > STIFFNESS_MAX:
+            raise ParameterError(
+                f"vehicle: its {name} mode is too fast for the {DEFAULT_DT * 1000:g} ms step "
+                f"(time constant {1000.0 / rate:.3g} ms, at least "
+                f"{1000.0 * DEFAULT_DT / STIFFNESS_MAX:.3g} ms: more inertia, less damping or "
+                f"thrust)")
 
 
 def make_params(overrides: dict | None = None) -> dict[str, Any]:
@@ -123,18 +172,23 @@ def make_params(overrides: dict | None = None) -> dict[str, Any]:
 
     Raises
     ------
-    ValueError
-        On an unknown key (named in the message), a non-numeric or non-finite value, a vector
-        of the wrong length, or a value out of range (e.g. a negative mass). Nothing is applied
-        unless every override is valid.
+    ParameterError
+        (a ValueError, :mod:`core.validate`) on an unknown key (named in the message), a
+        non-numeric or non-finite value, a vector of the wrong length, a value outside
+        :data:`PARAM_BOUNDS`, or CG/CB offsets that leave the vehicle without stiffness or
+        trimmed beyond :data:`TRIM_MAX_DEG`. The message starts with the key. Nothing is
+        applied unless every override is valid.
     """
     overrides = {} if overrides is None else overrides
     if not isinstance(overrides, dict):
-        raise ValueError(f"params overrides must be a dict, got {type(overrides).__name__}")
-    unknown = sorted(k for k in overrides if k not in DEFAULT_PARAMS)
+        raise ParameterError(f"params overrides must be a dict, got {type(overrides).__name__}")
+    unknown = sorted(str(k) for k in overrides if k not in DEFAULT_PARAMS)
     if unknown:
-        raise ValueError(f"unknown vehicle parameter(s): {', '.join(map(str, unknown))}")
+        raise ParameterError(f"{unknown[0]}: unknown vehicle parameter (known: "
+                             f"{', '.join(DEFAULT_PARAMS)})")
     checked = {k: _check_one(k, v) for k, v in overrides.items()}
     out = dict(DEFAULT_PARAMS)
     out.update(checked)
+    _check_trim(out)
+    _check_stiffness(out)
     return out

@@ -245,7 +245,7 @@ def parse_scenario(text: str, name: str, source: str) -> Scenario:
         try:
             make_params(dict(data["vehicle"]))
         except ValueError as exc:
-            raise _err(source, "vehicle", None, str(exc)) from None
+            raise _located(source, "vehicle", exc) from None
         kw["vehicle"] = dict(data["vehicle"])
     items = []
     for i, item in enumerate(data.get("schedule", [])):

@@ -46,11 +46,36 @@ import numpy as np
 
 from core.fossen import J1, wrap
 from core.messages import AttitudeSample, DepthSample, DvlSample, GyroSample, Sample
+from core.validate import ParameterError, bounded, flag, vector
 from sim.world import World
 
 __all__ = ["EARTH_RATE", "SensorConfig", "SensorSuite"]
 
 EARTH_RATE = 7.2921159e-5  # rad/s, sidereal
+
+#: Largest offset of a sensor from CO along each body axis, m.
+MOUNT_MAX_M = 5.0
+#: Bounds of the number fields of :class:`SensorConfig`: (lo, hi, unit), closed; a rate of 0
+#: turns its sensor off, and dvl_max_altitude must exceed dvl_min_altitude as well.
+_BOUNDS: dict[str, tuple[float, float, str]] = {
+    "dvl_rate_hz": (0.0, 1000.0, "Hz"),
+    "dvl_sigma": (0.0, 1.0, "m/s"),
+    "dvl_altitude_sigma": (0.0, 10.0, "m"),
+    "dvl_min_altitude": (0.0, 1000.0, "m"),
+    "dvl_max_altitude": (0.0, 1000.0, "m"),
+    "dvl_dropout": (0.0, 1.0, ""),
+    "gyro_rate_hz": (0.0, 1000.0, "Hz"),
+    "gyro_sigma": (0.0, 1.0, "rad/s"),
+    "gyro_bias": (-1.0, 1.0, "rad/s"),
+    "gyro_bias_sd": (0.0, 1.0, "rad/s"),
+    "gyro_bias_walk": (0.0, 1.0, "rad/s/sqrt(s)"),
+    "latitude_deg": (-90.0, 90.0, "deg"),
+    "attitude_rate_hz": (0.0, 1000.0, "Hz"),
+    "attitude_sigma_rp": (0.0, 1.0, "rad"),
+    "attitude_sigma_yaw": (0.0, math.pi, "rad"),
+    "depth_rate_hz": (0.0, 1000.0, "Hz"),
+    "depth_sigma": (0.0, 10.0, "m"),
+}
 
 
 @dataclass(frozen=True, slots=True)
@@ -124,48 +149,30 @@ class SensorConfig:
     depth_wave_pressure: bool = False
 
     def __post_init__(self) -> None:
-        def bad(name: str, why: str) -> ValueError:
-            return ValueError(f"SensorConfig.{name}: {getattr(self, name)!r} {why}")
+        def key(name: str) -> str:
+            return f"SensorConfig.{name}"
 
         for f in fields(self):
             v = getattr(self, f.name)
             if f.name.endswith("_mount"):
-                try:
-                    vec = tuple(float(x) for x in v)
-                except (TypeError, ValueError):
-                    raise bad(f.name, "must be three numbers (x, y, z) in m") from None
-                if len(vec) != 3 or not all(math.isfinite(x) for x in vec) or isinstance(v, (str, bytes)):
-                    raise bad(f.name, "must be three finite numbers (x, y, z) in m")
-                object.__setattr__(self, f.name, vec)
-                continue
-            if f.name == "depth_wave_pressure":
-                if not isinstance(v, (bool, np.bool_)):
-                    raise bad(f.name, "must be true or false")
-                continue
-            if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
-                raise bad(f.name, "is not a number")
-            if not math.isfinite(v):
-                raise bad(f.name, "is not finite")
-            object.__setattr__(self, f.name, float(v))
-            if f.name.endswith("_rate_hz"):
-                if v < 0.0 or v > 1000.0:
-                    raise bad(f.name, "must be in [0, 1000] Hz (0 = off)")
-                if v > 0.0:
+                vec = vector(key(f.name), v, 3)
+                object.__setattr__(self, f.name, tuple(
+                    bounded(f"{key(f.name)}[{i}]", x, -MOUNT_MAX_M, MOUNT_MAX_M, unit="m")
+                    for i, x in enumerate(vec)))
+            elif f.name == "depth_wave_pressure":
+                flag(key(f.name), v)
+            else:
+                lo, hi, unit = _BOUNDS[f.name]
+                v = bounded(key(f.name), v, lo, hi, unit=unit)
+                object.__setattr__(self, f.name, v)
+                if f.name.endswith("_rate_hz") and v > 0.0:
                     period = 1000.0 / v
                     if abs(period - round(period)) > 1e-9:
-                        raise bad(f.name, f"gives a period of {period:.4g} ms; it must be a "
-                                          "whole number of ms (e.g. 5, 10, 20, 50, 100 Hz)")
-            elif f.name in ("gyro_bias", "latitude_deg"):
-                pass
-            elif f.name == "dvl_dropout":
-                if not 0.0 <= v <= 1.0:
-                    raise bad(f.name, "must be a probability in [0, 1]")
-            elif v < 0.0:
-                raise bad(f.name, "must be >= 0")
-        if not -90.0 <= self.latitude_deg <= 90.0:
-            raise bad("latitude_deg", "must be in [-90, 90] degrees")
-        if self.dvl_max_altitude <= self.dvl_min_altitude:
-            raise bad("dvl_max_altitude", f"must exceed dvl_min_altitude ({self.dvl_min_altitude} m)")
+                        raise ParameterError(
+                            f"{key(f.name)}: {v:g} Hz gives a period of {period:.4g} ms; it must "
+                            f"be a whole number of ms (e.g. 5, 10, 20, 50, 100 Hz)")
+        bounded(key("dvl_max_altitude"), self.dvl_max_altitude, self.dvl_min_altitude,
+                _BOUNDS["dvl_max_altitude"][1], lo_open=True, unit="m")
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> "SensorConfig":
@@ -173,7 +180,7 @@ class SensorConfig:
         known = {f.name for f in fields(cls)}
         unknown = sorted(set(d) - known)
         if unknown:
-            raise ValueError(f"SensorConfig: unknown key(s) {', '.join(unknown)}")
+            raise ParameterError(f"SensorConfig.{unknown[0]}: unknown key (known: {', '.join(sorted(known))})")
         return cls(**d)
 
 

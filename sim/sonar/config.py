@@ -6,7 +6,40 @@ import math
 from dataclasses import dataclass, fields
 from typing import Any
 
-import numpy as np
+from core.validate import ParameterError, bounded, flag, integer, positive
+
+#: Most range bins a frame may have.
+MAX_BINS = 16384
+
+#: Bounds of the integer fields of :class:`SonarConfig`, closed.
+_INT_BOUNDS: dict[str, tuple[int, int]] = {
+    "n_beams": (2, 4096), "n_elevation_rays": (1, 256), "speckle_looks": (0, 64), "max_fish": (0, 64),
+}
+#: Bounds of its float fields: (lo, hi, lo_open, hi_open, unit); range_max and db_max are
+#: bounded below by range_start and db_min as well. Levels and reflectivities are relative
+#: to a square-on wall (1).
+_BOUNDS: dict[str, tuple[float, float, bool, bool, str]] = {
+    "fov_deg": (0.0, 180.0, True, True, "deg"),
+    "vertical_aperture_deg": (0.0, 90.0, True, True, "deg"),
+    "tilt_deg": (-90.0, 90.0, True, True, "deg"),
+    "range_start": (0.0, 120.0, False, True, "m"),
+    "range_max": (0.0, 120.0, True, False, "m"),          # Gemini 720i maximum
+    "bin_m": (0.0, 120.0, True, False, "m"),
+    "rate_hz": (0.0, 30.0, True, False, "Hz"),
+    "latency_s": (0.0, 10.0, False, False, "s"),
+    "cos_exponent": (0.0, 16.0, False, False, ""),
+    "reference_range": (0.0, 120.0, True, False, "m"),
+    "floor_reflectivity": (0.0, 100.0, False, False, ""),
+    "surface_reflectivity": (0.0, 100.0, False, False, ""),
+    "background_level": (0.0, 100.0, True, False, ""),    # > 0: a receiver always has noise
+    "ringdown_level": (0.0, 100.0, False, False, ""),
+    "ringdown_length": (0.0, 120.0, True, False, "m"),
+    "fish_probability": (0.0, 1.0, False, False, ""),
+    "fish_level": (0.0, 100.0, False, False, ""),
+    "sidelobe_level": (0.0, 1.0, False, False, ""),
+    "db_min": (-200.0, 200.0, False, False, "dB"),
+    "db_max": (-200.0, 200.0, False, False, "dB"),
+}
 
 
 @dataclass(frozen=True, slots=True)
@@ -140,80 +173,38 @@ class SonarConfig:
     db_max: float = 4.0
 
     def __post_init__(self) -> None:
-        def bad(name: str, why: str) -> ValueError:
-            return ValueError(f"SonarConfig.{name}: {getattr(self, name)!r} {why}")
+        def key(name: str) -> str:
+            return f"SonarConfig.{name}"
 
         for f in fields(self):
             v = getattr(self, f.name)
             if f.name == "body_returns":
                 continue
-            if isinstance(v, bool):
-                if f.type not in ("bool", bool):
-                    raise bad(f.name, "must be a number, not a bool")
-                continue
             if f.type in ("bool", bool):
-                raise bad(f.name, "must be true or false")
-            if not isinstance(v, (int, float, np.integer, np.floating)) or not math.isfinite(v):
-                raise bad(f.name, "is not a finite number")
-            if f.type in ("int", int):
-                if int(v) != v:
-                    raise bad(f.name, "must be an integer")
-                object.__setattr__(self, f.name, int(v))
-        if self.n_beams < 2 or self.n_beams > 4096:
-            raise bad("n_beams", "must be in 2..4096")
-        if not 0.0 < self.fov_deg < 180.0:
-            raise bad("fov_deg", "must be in (0, 180) degrees")
-        if not 0.0 < self.vertical_aperture_deg < 90.0:
-            raise bad("vertical_aperture_deg", "must be in (0, 90) degrees")
-        if not 1 <= self.n_elevation_rays <= 256:
-            raise bad("n_elevation_rays", "must be in 1..256")
-        if not -90.0 < self.tilt_deg < 90.0:
-            raise bad("tilt_deg", "must be in (-90, 90) degrees")
-        if self.range_start < 0.0:
-            raise bad("range_start", "must be >= 0 m")
-        if self.range_max <= self.range_start:
-            raise bad("range_max", f"must exceed range_start ({self.range_start} m)")
-        if self.range_max > 120.0:
-            raise bad("range_max", "must be <= 120 m (Gemini 720i maximum)")
-        if self.bin_m <= 0.0:
-            raise bad("bin_m", "must be > 0 m")
+                flag(key(f.name), v)
+            elif f.type in ("int", int):
+                lo, hi = _INT_BOUNDS[f.name]
+                object.__setattr__(self, f.name, integer(key(f.name), v, lo, hi))
+            else:
+                lo, hi, lo_open, hi_open, unit = _BOUNDS[f.name]
+                bounded(key(f.name), v, lo, hi, lo_open, unit, hi_open=hi_open)
+        bounded(key("range_max"), self.range_max, self.range_start, 120.0, lo_open=True, unit="m")
         n = self.n_bins
-        if n > 16384:
-            raise bad("bin_m", f"gives {n} bins over {self.range_start}-{self.range_max} m (max 16384)")
-        if not 0.0 < self.rate_hz <= 30.0:
-            raise bad("rate_hz", "must be in (0, 30] Hz")
-        if self.latency_s < 0.0:
-            raise bad("latency_s", "must be >= 0 s")
-        if self.cos_exponent < 0.0:
-            raise bad("cos_exponent", "must be >= 0")
-        if self.reference_range <= 0.0:
-            raise bad("reference_range", "must be > 0 m")
-        for name in ("floor_reflectivity", "surface_reflectivity", "ringdown_level", "fish_level",
-                     "sidelobe_level"):
-            if getattr(self, name) < 0.0:
-                raise bad(name, "must be >= 0")
-        if not 0 <= self.speckle_looks <= 64:
-            raise bad("speckle_looks", "must be in 0..64 (0 = no speckle)")
-        if self.background_level <= 0.0:
-            raise bad("background_level", "must be > 0 (a receiver always has noise)")
-        if self.ringdown_length <= 0.0:
-            raise bad("ringdown_length", "must be > 0 m")
-        if not 0.0 <= self.fish_probability <= 1.0:
-            raise bad("fish_probability", "must be in [0, 1]")
-        if not 0 <= self.max_fish <= 64:
-            raise bad("max_fish", "must be in 0..64")
-        if self.db_max <= self.db_min:
-            raise bad("db_max", f"must exceed db_min ({self.db_min} dB)")
+        if n > MAX_BINS:
+            raise ParameterError(f"{key('bin_m')}: {self.bin_m!r} gives {n} bins over "
+                                 f"{self.range_start}-{self.range_max} m (max {MAX_BINS})")
+        bounded(key("db_max"), self.db_max, self.db_min, 200.0, lo_open=True, unit="dB")
         if not isinstance(self.body_returns, tuple) or not all(
                 isinstance(b, BodyReturn) for b in self.body_returns):
-            raise bad("body_returns", "must be a tuple of BodyReturn")
+            raise ParameterError(f"{key('body_returns')}: {self.body_returns!r} is not a tuple "
+                                 f"of BodyReturn")
         for i, b in enumerate(self.body_returns):
-            vals = (b.range_m, b.bearing_min_deg, b.bearing_max_deg, b.level, b.thickness_m)
-            if not all(isinstance(x, (int, float)) and math.isfinite(x) for x in vals):
-                raise bad("body_returns", f"entry {i} has a non-finite value")
-            if b.range_m <= 0 or b.thickness_m <= 0 or b.level < 0 or b.bearing_max_deg < b.bearing_min_deg:
-                raise bad("body_returns", f"entry {i} needs range_m > 0, thickness_m > 0, "
-                                          "level >= 0, bearing_min_deg <= bearing_max_deg")
+            k = f"{key('body_returns')}[{i}]"
+            positive(f"{k}.range_m", b.range_m, "m")
+            bounded(f"{k}.bearing_min_deg", b.bearing_min_deg, -180.0, 180.0, unit="deg")
+            bounded(f"{k}.bearing_max_deg", b.bearing_max_deg, b.bearing_min_deg, 180.0, unit="deg")
+            bounded(f"{k}.level", b.level, 0.0, 100.0)
+            positive(f"{k}.thickness_m", b.thickness_m, "m")
 
     @property
     def n_bins(self) -> int:
@@ -229,12 +220,12 @@ class SonarConfig:
         known = {f.name for f in fields(cls)}
         unknown = sorted(set(d) - known)
         if unknown:
-            raise ValueError(f"SonarConfig: unknown key(s) {', '.join(unknown)}")
+            raise ParameterError(f"SonarConfig.{unknown[0]}: unknown key (known: {', '.join(sorted(known))})")
         kw = dict(d)
         if "body_returns" in kw:
             try:
                 kw["body_returns"] = tuple(b if isinstance(b, BodyReturn) else BodyReturn(**b)
                                            for b in kw["body_returns"])
             except TypeError as e:
-                raise ValueError(f"SonarConfig.body_returns: {e}") from None
+                raise ParameterError(f"SonarConfig.body_returns: {e}") from None
         return cls(**kw)
