@@ -1,6 +1,6 @@
 """sonarservo core: detection, fusion, control, the real-time loop and the device links.
 
-The core never imports Textual. It imports :mod:`sim` only lazily, at the edges
-(``sonarservo run`` and the embedded simulator), so a vehicle computer can run
-``sonarservo core --link LINK.toml`` without the simulator's dependencies being exercised.
+The core never imports Textual, :mod:`sim` or :mod:`console` (``tests/test_arrows.py``): what a
+served core drives comes in through :class:`core.server.CoreParts`, and only the composition
+root :mod:`sonarservo` hands it a simulator.
 """

@@ -12,6 +12,8 @@ import threading
 import time
 from typing import Any, Callable
 
+from core.link import make_safe
+
 
 def _safe_tick(engine: Any, link: Any) -> None:
     """One tick; if the engine itself raises, command zero thrust and disarm before the
@@ -19,14 +21,7 @@ def _safe_tick(engine: Any, link: Any) -> None:
     try:
         engine.tick()
     except BaseException:
-        try:
-            link.send_tau([0.0, 0.0, 0.0, 0.0])
-        except Exception:
-            pass
-        try:
-            link.disarm()
-        except Exception:
-            pass
+        make_safe(link)
         raise
 
 

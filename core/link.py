@@ -47,3 +47,16 @@ class Link(Protocol):
 
     def close(self) -> None:
         ...
+
+
+def make_safe(link: Link) -> None:
+    """Zero thrust, then disarm; never raises (every exit path of a loop calls it, and a
+    failing link must not stop the other step or hide the error being handled)."""
+    try:
+        link.send_tau(np.zeros(4))
+    except Exception:
+        pass
+    try:
+        link.disarm()
+    except Exception:
+        pass

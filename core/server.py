@@ -48,6 +48,7 @@ from core.channel import (DEFAULT_ADDRESS, ChannelError, CoreServer, encode_fram
                           read_authkey)
 from core.lifetime import (SHUTDOWN_SIGNALS, block_shutdown_signals, die_with_parent,
                            wait_for_shutdown)
+from core.link import make_safe
 
 TELEMETRY_HZ = 10.0
 
@@ -370,8 +371,9 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None, sim_factory: SimFactory | None = None) -> int:
-    """``sonarservo core``. ``sim_factory`` builds simulated parts for a SCENARIO; without one
-    (``python -m core.server`` on a vehicle computer) only ``--link`` hardware cores run."""
+    """``sonarservo core`` (started through :func:`sonarservo.cli.core_main`, which blocks the
+    shutdown signals before any import starts a thread). ``sim_factory`` builds simulated
+    parts for a SCENARIO; without one only ``--link`` hardware cores run."""
     args = _parser().parse_args(argv)
     # before anything else (and before any thread exists): die with the console, and make
     # the shutdown signals pending flags that only the main thread collects
@@ -483,14 +485,7 @@ def main(argv: list[str] | None = None, sim_factory: SimFactory | None = None) -
         loop_thread.join(timeout=2.0)
     finally:
         stop.set()
-        try:
-            link.send_tau(np.zeros(4))
-        except Exception:
-            pass
-        try:
-            link.disarm()
-        except Exception:
-            pass
+        make_safe(link)
         link.close()  # a hardware link stops its MAVLink heartbeat here
         server.close()
         if rec is not None:
@@ -501,6 +496,3 @@ def main(argv: list[str] | None = None, sim_factory: SimFactory | None = None) -
         return 1
     return 0
 
-
-if __name__ == "__main__":
-    raise SystemExit(main())

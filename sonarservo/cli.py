@@ -23,7 +23,13 @@ SUBCOMMANDS = {
 
 def core_main(argv: list[str]) -> int:
     """``sonarservo core``: :func:`core.server.main` with the simulator available for a
-    SCENARIO (imported only when one is served: a hardware core never loads it)."""
+    SCENARIO (imported only when one is served: a hardware core never loads it).
+
+    The shutdown signals are blocked before anything is imported: numpy and others start
+    threads at import, and a thread that does not block them would take a SIGTERM with the
+    default action, killing the core without making the link safe (:mod:`core.lifetime`)."""
+    from core.lifetime import block_shutdown_signals
+    block_shutdown_signals()
     from core.server import main
 
     def sim_factory(scenario, seed):

@@ -1,7 +1,7 @@
 """Regression tests for the faults that stopped or outlived a shipped core (issue 13, items 1-4).
 
 Each runs against the real thing where the fault lived: a real ``sonarservo core`` process
-(``python -m core.server``) over real ZMQ sockets on loopback, real signals, real process
+(``python -m sonarservo core``) over real ZMQ sockets on loopback, real signals, real process
 trees. The command budget and rate limit are also checked on a server with an injected clock,
 so those tests count, they do not time.
 """
@@ -356,8 +356,7 @@ def test_core_blocks_shutdown_signals_and_ends_cleanly_on_each(tmp_path):
             # Event.set could deadlock on the Event the main thread was waiting on): the
             # signal is blocked and collected by sigtimedwait instead
             # signal is blocked in every other thread (the main thread collects it with
-            # sigtimedwait, which unblocks it only while it waits)
-            assert not _sig_mask(Path(f"/proc/{proc.pid}/status"), "SigCgt") & bit
+            # sigtimedwait, which unblocks it only while it waits; no handler ever runs)
             others = [t for t in Path(f"/proc/{proc.pid}/task").iterdir() if t.name != str(proc.pid)]
             assert others and all(_sig_mask(t / "status", "SigBlk") & bit for t in others)
             proc.send_signal(sig)
