@@ -40,8 +40,8 @@ from core.detect import DetectorConfig, WallDetector, WallFix
 from core.fossen import SONAR_LEVER_ARM
 from core.fusion import Estimate, WallEstimator
 from core.link import Link
-from core.messages import (AttitudeSample, AutopilotState, DepthSample, DvlSample, GyroSample,
-                           SonarFrame)
+from core.messages import (AttitudeSample, AutopilotState, AutopilotText, DepthSample, DvlSample,
+                           GyroSample, SonarFrame, WallStatus)
 from core.recorder import jsonable
 
 DISARMED, SEARCHING, SERVOING, LOST_WALL, FAILSAFE = ("DISARMED", "SEARCHING", "SERVOING",
@@ -284,6 +284,8 @@ class Engine:
                 counts["sonar"] += 1
             elif typ is AutopilotState:
                 self._autopilot = s
+            elif typ is AutopilotText:  # the autopilot's STATUSTEXT: a refusal, a failsafe
+                self._alert(s.level, f"autopilot: {s.text}")
         self._samples_tick = counts
         est = self.fusion.propagate(t)
         self.estimate = est
@@ -318,7 +320,30 @@ class Engine:
             self.recorder.write("tick", t, {"mode": self.mode, "samples": counts,
                                             "estimate": self._estimate_dict(est),
                                             "tau": tau.tolist(), "errors": dict(self.errors)})
+        report = getattr(self.link, "report", None)
+        if report is not None:  # optional Link method: the wall state for a ground station
+            self._report(report, t)
         return tau
+
+    def _report(self, report, t: float) -> None:
+        """Hand the link this tick's :class:`WallStatus` (a failure is noted, never raised)."""
+        fix = self.last_fix if self.last_fix is not None and self.last_fix.accepted else None
+
+        def num(v: Any) -> float:
+            return math.nan if v is None else float(v)
+
+        e = self.errors
+        try:
+            report(WallStatus(
+                t=t, mode=self.mode, reason=self.mode_reason,
+                x=num(fix.x) if fix is not None else math.nan,
+                x_var=(fix.rms_m ** 2 / fix.inliers) if fix is not None and fix.inliers else math.nan,
+                quality=num(fix.inlier_ratio) if fix is not None else math.nan,
+                e_x=num(e.get("e_x")), e_psi=math.radians(num(e.get("e_psi_deg"))),
+                e_z=num(e.get("e_z")),
+                alerts=tuple((a["t"], a["level"], a["text"]) for a in list(self.alerts)[-5:])))
+        except Exception as exc:  # noqa: BLE001 - a display channel never stops the loop
+            self._report_error = str(exc)
 
     def _link_error(self, text: str) -> None:
         """A link call raised: failsafe (zero thrust, try to disarm), keep the loop running."""

@@ -12,6 +12,7 @@ clockwise (seen from above) positive.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -136,7 +137,43 @@ class AutopilotState:
     mode: str = ""
 
 
-Sample = DvlSample | GyroSample | AttitudeSample | DepthSample | SonarFrame | AutopilotState
+@dataclass(frozen=True, slots=True)
+class AutopilotText:
+    """A text the autopilot sent (MAVLink STATUSTEXT): a refusal's reason, a failsafe.
+
+    level is the operator alert level its severity maps to ("alarm", "warning", "info")."""
+
+    t: float
+    level: str
+    text: str
+
+
+Sample = (DvlSample | GyroSample | AttitudeSample | DepthSample | SonarFrame | AutopilotState
+          | AutopilotText)
+
+
+@dataclass(frozen=True, slots=True)
+class WallStatus:
+    """The engine's wall state for a ground station, one per tick (``Link.report``, optional).
+
+    t : s; mode, reason : the engine's mode and why it last changed
+    x : the last accepted fix's wall distance, m (nan: none yet)
+    x_var : its variance, m^2 (the fit's rms^2 / inliers; nan: unknown)
+    quality : the fit's inlier ratio, 0..1 (nan: unknown)
+    e_x, e_psi, e_z : distance (m), yaw (rad) and depth (m) errors (nan: none)
+    alerts : the latest operator alerts, ((t, level, text), ...), oldest first
+    """
+
+    t: float
+    mode: str
+    reason: str
+    x: float = math.nan
+    x_var: float = math.nan
+    quality: float = math.nan
+    e_x: float = math.nan
+    e_psi: float = math.nan
+    e_z: float = math.nan
+    alerts: tuple = ()
 
 
 @dataclass(frozen=True, slots=True)
