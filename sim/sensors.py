@@ -46,7 +46,7 @@ import numpy as np
 
 from core.fossen import J1, wrap
 from core.messages import AttitudeSample, DepthSample, DvlSample, GyroSample, Sample
-from core.validate import ParameterError, bounded, flag, vector
+from core.validate import ParameterError, bounded, flag, number, vector
 from sim.world import World
 
 __all__ = ["EARTH_RATE", "SensorConfig", "SensorSuite"]
@@ -295,8 +295,7 @@ class SensorSuite:
             Stamped with their measurement times (multiples of each sensor's period),
             sorted by time (DVL, gyro, attitude, depth at equal times).
         """
-        if not isinstance(t, (int, float, np.integer, np.floating)) or not math.isfinite(t):
-            raise ValueError(f"SensorSuite.sample: t={t!r} is not a finite number")
+        number("SensorSuite.sample t", t)
         if not isinstance(world, World):
             raise ValueError(f"SensorSuite.sample: world must be a sim.world.World, got {type(world).__name__}")
         e_now = self._vector("eta", eta)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from core.validate import (ParameterError, bounded, choice, flag, integer, number, parse_number,
-                           positive, text)
+                           positive, text, vector)
 
 
 @pytest.mark.parametrize("value, message", [
@@ -72,3 +72,29 @@ def test_parse_number_is_the_text_edge_and_still_refuses_what_is_not_a_number():
 
 def test_one_error_type_and_it_is_a_value_error():
     assert issubclass(ParameterError, ValueError)
+
+
+def test_text_can_require_a_value_and_vector_takes_n_finite_numbers():
+    assert text("port", "/dev/ttyUSB0", nonempty=True) == "/dev/ttyUSB0"
+    with pytest.raises(ParameterError, match=r"^port: '' is empty$"):
+        text("port", "", nonempty=True)
+    with pytest.raises(ParameterError, match=r"^host: '  ' is empty$"):
+        text("host", "  ", nonempty=True)
+    assert vector("r_bg", [0, 0, 0.04], 3) == (0.0, 0.0, 0.04)
+    assert vector("r_bg", np.array([1.0, 2.0, 3.0]), 3) == (1.0, 2.0, 3.0)
+    with pytest.raises(ParameterError, match=r"^tau_max: expected 4 numbers, got 2$"):
+        vector("tau_max", (1.0, 2.0), 4)
+    with pytest.raises(ParameterError, match=r"^r_bg: expected a sequence of 3 numbers, got 'abc'$"):
+        vector("r_bg", "abc", 3)
+    with pytest.raises(ParameterError, match=r"^r_bg\[2\]: nan is not a finite number$"):
+        vector("r_bg", (0.0, 0.0, float("nan")), 3)
+
+
+def test_an_integer_beyond_the_float_range_is_refused_in_a_short_message():
+    huge = 10 ** 400   # TOML integers have no limit
+    with pytest.raises(ParameterError, match=r"^x_d: 1{1}0{36}\.\.\. is not a finite number$"):
+        number("x_d", huge)
+    with pytest.raises(ParameterError, match=r"^seed: 10{36}\.\.\. is not a finite number$"):
+        integer("seed", huge, 0)
+    with pytest.raises(ParameterError, match=r"^x_d: 'x{36}\.\.\. is not a number$"):
+        number("x_d", "x" * 1_000_000)
