@@ -14,6 +14,7 @@ SUBCOMMANDS = {
     "console": ("console.app", "main", "start the operator console (default: on the built-in simulator)"),
     "run": ("sim.experiments.run", "main", "run a scenario headless in lockstep simulation and report metrics"),
     "sweep": ("sim.experiments.sweep", "main", "robustness sweep of the true vehicle (docs/VEHICLE.md §2.2) against the paper's bounds"),
+    "tune": ("sim.experiments.tune", "main", "search the gains with Optuna over scenarios and seeds (docs/SCENARIOS.md 'Tuning')"),
     "core": ("sonarservo.cli", "core_main", "run a core with no console, listening for consoles"),
     "vehicle": ("sim.virtual", "main", "run a virtual vehicle that speaks the real device protocols"),
     "decode": ("core.protocols.decode", "main", "decode a device recording to JSON lines"),
