@@ -42,7 +42,7 @@ import numpy as np
 
 from core.fossen import (SONAR_LEVER_ARM, J1, coriolis_matrix, damping_matrix, restoring_forces,
                          rigid_body_mass, skew, wrap)
-from core.validate import bounded as _bounded, number as _number
+from core.validate import ParameterError, bounded as _bounded, number as _number
 
 ACTUATED = (0, 1, 2, 5)  # rows/DOFs u, v, w, r of the 6-DOF model
 
@@ -137,6 +137,19 @@ class Gains:
 
     def as_dict(self) -> dict[str, float]:
         return {f.name: float(getattr(self, f.name)) for f in fields(self)}
+
+
+#: default minimum standoff, m: closer than this the engine backs off (TOO NEAR, core.engine)
+DEFAULT_STANDOFF_M = 1.0
+
+
+def check_standoff(x_d: float, standoff_m: float) -> float:
+    """``x_d`` if it is at least the minimum standoff, else a ParameterError naming x_d: a
+    setpoint nearer the wall than the standoff is refused (the engine would back off from it).
+    Returns x_d, m."""
+    if x_d < standoff_m:
+        raise ParameterError(f"x_d: {x_d:g} m is below the minimum standoff {standoff_m:g} m")
+    return x_d
 
 
 #: setpoint bounds in operator units (psi_d in degrees)

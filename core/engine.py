@@ -7,13 +7,33 @@ SEARCHING  armed, no credible wall yet (no accepted fix since arming): *station 
            depth held by the heave row of eq. 8, surge/sway desired velocity zero, yaw rate
            held at zero (or ``search_yaw_rate_deg_s`` if set).
 SERVOING   armed with a credible wall: eqs. 7 and 8 on the fused estimate.
+WALL END   the visible wall ends within ``wall_end_lookahead_m`` (1.5 m) in the direction of
+           travel (the fix sees past that end): eqs. 7-8 with ``ydot_d`` = 0, holding x_d,
+           psi_d, z_d there (``wall_end_action`` "hold"); "reverse" changes the sign of the
+           operator's ``ydot_d`` and goes on; "turn" turns a corner there if there is one.
+CORNER     an inner corner ahead (a second line at 60-120 deg on the side of travel) whose
+           wall is within ``max(x_d, wall_end_lookahead_m)``: the estimate is re-referenced
+           to the new wall and eqs. 7-8 turn the vehicle onto it (``corner_action`` "turn";
+           "hold" holds as WALL END instead). Back to SERVOING when |psi - psi_d| < 5 deg.
+TOO NEAR   the estimated distance is below ``min_standoff_m`` (1.0 m): eqs. 7-8 with
+           ``ydot_d`` = 0 back the vehicle off to x_d (an x_d below the standoff is refused);
+           back to SERVOING beyond the standoff + 0.2 m.
 LOST WALL  armed, no accepted fix for ``lost_wall_timeout_s``: same station keeping as
-           SEARCHING (hold depth, zero surge/sway, hold yaw or slow yaw search), never
-           steering on a stale wall estimate. Back to SERVOING on the next accepted fix.
+           SEARCHING (hold depth, zero surge/sway, hold yaw or slow yaw search), coasting on
+           dead reckoning, never steering on a stale wall estimate. Back to SERVOING on the
+           next accepted fix. After ``lost_hold_s`` (10 s) an alarm; after
+           ``lost_failsafe_s`` (30 s) FAILSAFE with ``failsafe_action``.
 FAILSAFE   navigation stale (DVL, gyro or depth older than ``nav_stale_timeout_s``), a link
-           disconnected for ``link_down_timeout_s``, or the ``stop`` command. Zero thrust.
+           disconnected for ``link_down_timeout_s``, or the ``stop`` command: zero thrust.
+           The wall lost for ``lost_failsafe_s``: ``failsafe_action`` "zero" (thrust),
+           "surface" (heave to the surface, eq. 7-8's heave row with z_d = 0) or "hold"
+           (station keeping at depth), in the spirit of ArduSub's FS_* actions; a
+           navigation or link problem turns those to zero thrust.
            Latched: it is left only by ``arm`` (which re-checks the navigation) or ``disarm``.
            ``stop`` also disarms the link.
+
+Arming resets the fusion, the detector's fix history, the integrators, the consistency
+monitor and the corner logic. Every transition is recorded (``mode``) with its reason.
 
 Telemetry units: the ``estimate`` block is SI (psi, phi, theta in rad), as the estimator
 produces it; operator-facing angles carry ``_deg`` (``setpoint.psi_d_deg``,
@@ -33,12 +53,15 @@ from typing import Any, Callable
 
 import numpy as np
 
-from core.control import (GAIN_BOUNDS, SETPOINT_BOUNDS, Gains, NominalModel, Setpoint,
-                          WallFollower, _bounded, dynamic_control, integral_force_at_co,
-                          kinematic_control, saturate)
-from core.detect import DetectorConfig, WallDetector, WallFix
-from core.fossen import SONAR_LEVER_ARM
-from core.fusion import Estimate, WallEstimator
+from dataclasses import replace as _replace
+
+from core.control import (DEFAULT_STANDOFF_M, GAIN_BOUNDS, SETPOINT_BOUNDS, Gains,
+                          NominalModel, Setpoint, WallFollower, _bounded, check_standoff,
+                          dynamic_control, integral_force_at_co, kinematic_control, saturate)
+from core.detect import DetectorConfig, WallDetector, WallFix, WallLine
+from core.fossen import SONAR_LEVER_ARM, wrap
+from core.fusion import ConsistencyMonitor, Estimate, WallEstimator
+from core.validate import ParameterError, choice
 from core.link import Link
 from core.messages import (AttitudeSample, AutopilotState, AutopilotText, DepthSample, DvlSample,
                            GyroSample, SonarFrame, WallStatus)
@@ -46,7 +69,17 @@ from core.recorder import jsonable
 
 DISARMED, SEARCHING, SERVOING, LOST_WALL, FAILSAFE = ("DISARMED", "SEARCHING", "SERVOING",
                                                       "LOST WALL", "FAILSAFE")
-MODES = (DISARMED, SEARCHING, SERVOING, LOST_WALL, FAILSAFE)
+WALL_END, CORNER, TOO_NEAR = "WALL END", "CORNER", "TOO NEAR"
+MODES = (DISARMED, SEARCHING, SERVOING, WALL_END, CORNER, TOO_NEAR, LOST_WALL, FAILSAFE)
+WALL_MODES = (SERVOING, WALL_END, CORNER, TOO_NEAR)  # steering on the wall (eqs. 7-8)
+WALL_END_ACTIONS = ("hold", "reverse", "turn")
+CORNER_ACTIONS = ("turn", "hold")
+FAILSAFE_ACTIONS = ("zero", "surface", "hold")
+CORNER_ANGLE_DEG = (60.0, 120.0)   # a second wall at this angle to the first is a corner
+CORNER_END_TOL_M = 0.5             # a corner must meet the wall's seen end within this
+CORNER_DONE_DEG = 5.0              # the turn is done when |psi - psi_d| is below this
+TOO_NEAR_HYSTERESIS_M = 0.2        # TOO NEAR is left beyond min_standoff_m + this
+WALL_END_HYSTERESIS_M = 0.5        # WALL END is left when the end is beyond lookahead + this
 DETECTOR_KEYS = ("threshold", "min_range_m", "ransac_tol_m", "ransac_iters", "min_inliers",
                  "fit", "smooth_px")
 SETPOINT_KEYS = tuple(SETPOINT_BOUNDS)
@@ -74,6 +107,22 @@ class EngineConfig:
         Yaw rate commanded in SEARCHING / LOST WALL, deg/s; 0 = hold heading (default).
     saturation_alert_s : float
         Saturation lasting this long raises an alert, s (default 2.0).
+    wall_end_lookahead_m : float
+        WALL END when the visible wall ends within this distance ahead, m, (0, 20] (1.5).
+    wall_end_action : {"hold", "reverse", "turn"}
+        What WALL END does (default "hold"; module docstring).
+    corner_action : {"turn", "hold"}
+        What an inner corner ahead does (default "turn").
+    min_standoff_m : float
+        TOO NEAR below this distance, m, in [detector.min_range_m, 10] (default 1.0); an
+        x_d below it is refused.
+    lost_hold_s : float
+        LOST WALL for this long raises the alarm, s, (0, 3600] (default 10).
+    lost_failsafe_s : float
+        LOST WALL for this long -> FAILSAFE with ``failsafe_action``, s, (lost_hold_s, 3600]
+        (default 30).
+    failsafe_action : {"zero", "surface", "hold"}
+        Thrust in the lost-wall FAILSAFE (default "zero").
     setpoint, gains, detector : initial values (also the ``revert`` target until
         ``save_defaults``).
     model : NominalModel or None
@@ -87,6 +136,13 @@ class EngineConfig:
     link_down_timeout_s: float = 0.5
     search_yaw_rate_deg_s: float = 0.0
     saturation_alert_s: float = 2.0
+    wall_end_lookahead_m: float = 1.5
+    wall_end_action: str = "hold"
+    corner_action: str = "turn"
+    min_standoff_m: float = DEFAULT_STANDOFF_M
+    lost_hold_s: float = 10.0
+    lost_failsafe_s: float = 30.0
+    failsafe_action: str = "zero"
     setpoint: Setpoint = field(default_factory=Setpoint)
     gains: Gains = field(default_factory=Gains)
     detector: DetectorConfig = field(default_factory=DetectorConfig)
@@ -104,6 +160,17 @@ class EngineConfig:
         for name, typ in (("setpoint", Setpoint), ("gains", Gains), ("detector", DetectorConfig)):
             if not isinstance(getattr(self, name), typ):
                 raise ValueError(f"{name}: expected a {typ.__name__}, got {type(getattr(self, name)).__name__}")
+        s(self, "wall_end_lookahead_m", _bounded("wall_end_lookahead_m", self.wall_end_lookahead_m, 0.0, 20.0, True, "m"))
+        choice("wall_end_action", self.wall_end_action, WALL_END_ACTIONS)
+        choice("corner_action", self.corner_action, CORNER_ACTIONS)
+        choice("failsafe_action", self.failsafe_action, FAILSAFE_ACTIONS)
+        s(self, "min_standoff_m", _bounded("min_standoff_m", self.min_standoff_m, 0.0, 10.0, True, "m"))
+        if self.min_standoff_m < self.detector.min_range_m:
+            raise ParameterError(f"min_standoff_m: {self.min_standoff_m:g} m is below the sonar's "
+                                 f"minimum range (detector min_range_m {self.detector.min_range_m:g} m)")
+        check_standoff(self.setpoint.x_d, self.min_standoff_m)
+        s(self, "lost_hold_s", _bounded("lost_hold_s", self.lost_hold_s, 0.0, 3600.0, True, "s"))
+        s(self, "lost_failsafe_s", _bounded("lost_failsafe_s", self.lost_failsafe_s, self.lost_hold_s, 3600.0, True, "s"))
 
     @property
     def period_s(self) -> float:
@@ -207,6 +274,10 @@ class Engine:
         self._autopilot: AutopilotState | None = None
         self._armed_t: float | None = None
         self._health_t = -math.inf
+        self.consistency = ConsistencyMonitor()
+        self._consistency_alerted = False
+        self.corners_turned = 0
+        self._reset_situation()
         # start the estimator's history at the link's current time, so that a frame captured
         # before the first tick (e.g. at t = 0, delivered after the sonar latency) can be used
         self.estimate = self.fusion.propagate(self.t)
@@ -214,6 +285,14 @@ class Engine:
 
     # ----------------------------------------------------------------------------------------
     # helpers
+    def _reset_situation(self) -> None:
+        """The corner, wall-end and lost-wall logic start over (arming does so)."""
+        self._end_ahead: float | None = None        # m, visible end ahead (last accepted fix)
+        self._corner: WallLine | None = None         # inner corner ahead (last accepted fix)
+        self._lost_since: float | None = None
+        self._lost_level = ""
+        self._failsafe_action = "zero"
+
     def _alert(self, level: str, text: str) -> None:
         self.alerts.append({"t": self.t, "level": level, "text": text})
         if self.recorder is not None:
@@ -230,6 +309,12 @@ class Engine:
             self._alert("alarm", f"FAILSAFE: {reason}")
         elif mode == LOST_WALL and old != LOST_WALL:
             self._alert("warning", f"wall lost: {reason}")
+        elif mode in (WALL_END, CORNER, TOO_NEAR) and old != mode:
+            self._alert("warning" if mode != CORNER else "info", f"{mode}: {reason}")
+        if mode == LOST_WALL and old != LOST_WALL:
+            self._lost_since, self._lost_level = self.t, "warning"
+        elif mode != LOST_WALL and mode != FAILSAFE:
+            self._lost_since, self._lost_level = None, ""
 
     @property
     def armed(self) -> bool:
@@ -291,8 +376,9 @@ class Engine:
         self.estimate = est
         self._update_mode(t, est)
         tau = self._control(est)
-        if not self.link.armed or self.mode in (DISARMED, FAILSAFE):
-            tau = np.zeros(4)  # disarmed (or failsafe) always means zero thrust
+        if (not self.link.armed or self.mode == DISARMED
+                or (self.mode == FAILSAFE and self._failsafe_action == "zero")):
+            tau = np.zeros(4)  # disarmed (or a zero-thrust failsafe) always means zero thrust
         elif not np.isfinite(tau).all():
             self._alert("alarm", f"non-finite thrust {tau.tolist()} replaced by zero")
             tau = np.zeros(4)
@@ -362,16 +448,26 @@ class Engine:
 
     def _process_frame(self, fr: SonarFrame) -> None:
         pred = self.fusion.predicted_at(fr.t)
+        var = None
         if pred is not None:
             px, ppsi = float(pred[0]), float(pred[1])
             pred = (px, ppsi) if math.isfinite(px) and math.isfinite(ppsi) else None
+            var = self.fusion.variance_at(fr.t) if pred is not None else None
         try:
-            fix = self.detector.detect(fr, pred)
+            fix = self.detector.detect(fr, pred, var)
         except ValueError as exc:  # malformed frame (shape, dtype, bearings): reject, go on
             self.fixes_rejected += 1
             self._alert("warning", f"sonar frame at {fr.t:.2f} s rejected: {exc}")
             return
-        applied = self.fusion.on_fix(fix) if fix.accepted else False
+        self._watch_consistency(fix)
+        dcfg = self.detector.config
+        fix_var = (dcfg.fix_sigma_x_m ** 2, math.radians(dcfg.fix_sigma_psi_deg) ** 2)
+        if fix.accepted:
+            self._read_situation(fix)
+            turn = self._corner_to_turn()
+            if turn is not None:
+                fix = self._turn_onto(fix, turn)
+        applied = self.fusion.on_fix(fix, fix_var) if fix.accepted else False
         self.last_fix = fix
         self.frame_id += 1
         self._frame = (self.frame_id, fr, fix)
@@ -390,6 +486,71 @@ class Engine:
             self.recorder.write("fix", fix.t, {**self._fix_dict(fix),
                                                "points": np.round(fix.points.astype(np.float64), 4),
                                                "points_inlier": fix.inlier_mask})
+
+    def _watch_consistency(self, fix: WallFix) -> None:
+        """The consistency monitor takes every fix judged on its innovation; an alert when
+        its mean NIS first exceeds the limit, and again after it recovered."""
+        self.consistency.add(fix.nis)
+        if self.consistency.alert and not self._consistency_alerted:
+            self._consistency_alerted = True
+            c = self.consistency
+            self._alert("warning", f"estimator inconsistent: mean NIS {c.mean:.1f} over "
+                                   f"{len(c._nis)} fixes > {c.limit:g}")
+        elif not self.consistency.alert:
+            self._consistency_alerted = False
+
+    def _travel(self) -> int:
+        """+1 / -1: the direction of travel along the wall (sign of ydot_d); 0 standing."""
+        yd = self.follower.setpoint.ydot_d
+        return 1 if yd > 0.0 else (-1 if yd < 0.0 else 0)
+
+    def _read_situation(self, fix: WallFix) -> None:
+        """From an accepted fix: the distance to the visible end ahead (None if the fan does
+        not see past it) and an inner corner ahead: a second line at 60-120 deg closing an
+        inner corner on the side of travel, where the fan sees the wall end (within
+        ``CORNER_END_TOL_M`` of the corner)."""
+        side = self._travel()
+        self._end_ahead, self._corner = None, None
+        if side == 0:
+            return
+        lo, hi = fix.extent
+        if side > 0 and fix.end_seen[1] and math.isfinite(hi):
+            self._end_ahead = float(hi)
+        elif side < 0 and fix.end_seen[0] and math.isfinite(lo):
+            self._end_ahead = float(-lo)
+        a0, a1 = (math.radians(a) for a in CORNER_ANGLE_DEG)
+        if self._end_ahead is None:
+            return
+        for ln in fix.others:
+            if (ln.inner_corner_side == side and a0 <= abs(ln.angle) <= a1
+                    and abs(side * ln.corner_s - self._end_ahead) <= CORNER_END_TOL_M):
+                self._corner = ln
+                break
+
+    def _corner_to_turn(self) -> WallLine | None:
+        """The inner corner to turn now: its wall within max(x_d, lookahead), turning wanted
+        (``corner_action`` "turn"; or WALL END with ``wall_end_action`` "turn"), armed and
+        steering on the wall."""
+        ln = self._corner
+        if ln is None or not self.link.armed or self.mode not in (SERVOING, WALL_END):
+            return None
+        cfg = self.config
+        wants = cfg.corner_action == "turn" or (self.mode == WALL_END and cfg.wall_end_action == "turn")
+        reach = max(self.follower.setpoint.x_d, cfg.wall_end_lookahead_m)
+        return ln if wants and ln.x <= reach else None
+
+    def _turn_onto(self, fix: WallFix, ln: WallLine) -> WallFix:
+        """CORNER: the fix is re-referenced to the new wall (the estimate follows it from now
+        on), the integrators start over (their {I} axes turned with the wall) and the
+        detector forgets the old wall."""
+        self._set_mode(CORNER, f"inner corner {math.degrees(abs(ln.angle)):.0f} deg, new wall "
+                               f"{ln.x:.2f} m: turning onto it")
+        self.follower.reset_integral()
+        self.detector.reset()
+        self._corner, self._end_ahead = None, None
+        return _replace(fix, x=ln.x, psi=ln.psi, inliers=ln.inliers, inlier_mask=ln.inlier_mask,
+                        extent=(math.nan, math.nan), end_seen=(False, False), others=(),
+                        nis=math.nan)
 
     def _nav_problem(self, t: float) -> str | None:
         for dev in NAV_DEVICES:
@@ -439,49 +600,129 @@ class Engine:
             self._fix_since_arm = False
             return
         if self._failsafe_latched:
+            if self._failsafe_action != "zero":
+                # a thrusting failsafe (surface, hold) needs navigation and links
+                problem = self._nav_problem(t) or link_problem
+                if problem:
+                    self._failsafe_action = "zero"
+                    self._set_mode(FAILSAFE, f"{problem} (failsafe action now zero thrust)")
             return
         problem = self._nav_problem(t) or link_problem
         if problem:
             self._failsafe_latched = True
             self._set_mode(FAILSAFE, problem)
             return
+        cfg = self.config
         age = self.fusion.fix_age(t)
-        credible = bool(est.valid) and age <= self.config.lost_wall_timeout_s
+        credible = bool(est.valid) and age <= cfg.lost_wall_timeout_s
         if self.mode in (DISARMED, SEARCHING):
             if credible and self._fix_since_arm:
                 self._set_mode(SERVOING, "wall acquired")
             elif self.mode == DISARMED:
                 self._set_mode(SEARCHING, "armed, no wall fix yet")
-        elif self.mode == SERVOING:
+        elif self.mode in WALL_MODES:
             if not credible:
-                why = (f"no accepted fix for {age:.1f} s" if age > self.config.lost_wall_timeout_s
+                why = (f"no accepted fix for {age:.1f} s" if age > cfg.lost_wall_timeout_s
                        else f"estimate invalid: {getattr(est, 'status', 'invalid')}")
                 self._set_mode(LOST_WALL, why)
         elif self.mode == LOST_WALL:
-            if credible and age < self.config.lost_wall_timeout_s:
+            if credible and age < cfg.lost_wall_timeout_s:
                 self._set_mode(SERVOING, "wall reacquired")
+            else:
+                self._escalate_lost(t)
+        if self.mode in WALL_MODES:
+            self._wall_mode(est)
+
+    def _escalate_lost(self, t: float) -> None:
+        """LOST WALL for ``lost_hold_s``: alarm; for ``lost_failsafe_s``: FAILSAFE with the
+        configured action."""
+        cfg = self.config
+        lost_for = t - (self._lost_since if self._lost_since is not None else t)
+        if lost_for >= cfg.lost_failsafe_s:
+            self._failsafe_latched = True
+            self._failsafe_action = cfg.failsafe_action
+            self._lost_level = "alarm"
+            self._set_mode(FAILSAFE, f"wall lost for {lost_for:.1f} s (lost_failsafe_s "
+                                     f"{cfg.lost_failsafe_s:g} s): action {cfg.failsafe_action}")
+        elif lost_for >= cfg.lost_hold_s and self._lost_level != "alarm":
+            self._lost_level = "alarm"
+            self._alert("alarm", f"wall lost for {lost_for:.1f} s (lost_hold_s {cfg.lost_hold_s:g} s): "
+                                 f"FAILSAFE ({cfg.failsafe_action}) at {cfg.lost_failsafe_s:g} s")
+
+    def _wall_mode(self, est: Estimate) -> None:
+        """Which of SERVOING, WALL END, CORNER, TOO NEAR while steering on the wall."""
+        cfg, sp = self.config, self.follower.setpoint
+        x = est.x
+        if math.isfinite(x) and (x < cfg.min_standoff_m or (
+                self.mode == TOO_NEAR and x < cfg.min_standoff_m + TOO_NEAR_HYSTERESIS_M)):
+            self._set_mode(TOO_NEAR, f"{x:.2f} m from the wall, below the standoff "
+                                     f"{cfg.min_standoff_m:g} m: backing off to x_d {sp.x_d:g} m"
+                           if self.mode != TOO_NEAR else self.mode_reason)
+            return
+        if self.mode == TOO_NEAR:
+            self._set_mode(SERVOING, f"backed off to {x:.2f} m")
+            return
+        if self.mode == CORNER:
+            if abs(wrap(est.psi - sp.psi_d)) < math.radians(CORNER_DONE_DEG):
+                self.corners_turned += 1
+                self._set_mode(SERVOING, f"corner turned ({self.corners_turned})")
+            return
+        look = cfg.wall_end_lookahead_m
+        end = self._end_ahead
+        if self._corner is not None and cfg.corner_action == "hold" and \
+                self._corner.x <= max(sp.x_d, look):
+            if self.mode != WALL_END:
+                self._set_mode(WALL_END, f"inner corner {self._corner.x:.2f} m ahead: holding "
+                                         f"(corner_action hold)")
+            return
+        if end is not None and end <= look and self.mode != WALL_END:
+            if cfg.wall_end_action == "reverse":
+                self.follower.setpoint = _replace(sp, ydot_d=-sp.ydot_d)
+                self._end_ahead = None
+                self._alert("info", f"wall ends {end:.2f} m ahead: reversing (ydot_d now "
+                                    f"{-sp.ydot_d:g} m/s)")
+                return
+            self._set_mode(WALL_END, f"wall ends {end:.2f} m ahead (look-ahead {look:g} m): "
+                                     f"holding x_d, psi_d, z_d")
+            return
+        if self.mode == WALL_END and self._corner is None and (
+                self._travel() == 0 or end is None or end > look + WALL_END_HYSTERESIS_M):
+            if self._travel() != 0 and end is None and self.fusion.fix_age(self.t) < 1.0:
+                return  # the end is out of sight for a frame: keep holding
+            self._set_mode(SERVOING, "wall end no longer ahead")
 
     def _control(self, est: Estimate) -> np.ndarray:
-        if self.mode == SERVOING:
-            out = self.follower.step(est.x, est.psi, est.z, est.phi, est.theta, est.u, est.v,
-                                     est.w, est.r, dt=self.config.period_s)
+        if self.mode in WALL_MODES:
+            sp = self.follower.setpoint
+            if self.mode in (WALL_END, TOO_NEAR):  # no along-wall motion
+                self.follower.setpoint = _replace(sp, ydot_d=0.0)
+            try:
+                out = self.follower.step(est.x, est.psi, est.z, est.phi, est.theta, est.u,
+                                         est.v, est.w, est.r, dt=self.config.period_s)
+            finally:
+                self.follower.setpoint = sp
             self.tau_raw, self.saturated, self.tau_i = out.tau_raw, out.saturated, out.tau_i
             self.errors = {"e_x": out.e_x, "e_psi_deg": math.degrees(out.e_psi), "e_z": out.e_z,
                            "e_ydot": out.e_ydot}
             return out.tau
         if self.mode in (SEARCHING, LOST_WALL):
             return self._station_keep(est)
+        if self.mode == FAILSAFE and self._failsafe_action in ("hold", "surface"):
+            return self._station_keep(est, z_d=0.0 if self._failsafe_action == "surface" else None)
         self.tau_raw, self.saturated = np.zeros(4), np.zeros(4, bool)
         self.errors = {"e_x": None, "e_psi_deg": None, "e_z": None, "e_ydot": None}
         self.follower.reset_integral()  # disarmed or failsafe: integral action starts over
         self.tau_i = np.zeros(3)
         return np.zeros(4)
 
-    def _station_keep(self, est: Estimate) -> np.ndarray:
-        """SEARCHING / LOST WALL: hold depth (heave rows of eqs. 7-8, with the depth
-        integrator, which keeps running: depth does not need the wall), zero surge and sway
-        velocity, yaw rate zero or the search rate; no wall terms (their integrators hold)."""
+    def _station_keep(self, est: Estimate, z_d: float | None = None) -> np.ndarray:
+        """SEARCHING / LOST WALL (and FAILSAFE hold / surface): hold depth (heave rows of
+        eqs. 7-8, with the depth integrator, which keeps running: depth does not need the
+        wall), zero surge and sway velocity, yaw rate zero or the search rate; no wall terms
+        (their integrators hold). ``z_d``: the depth to hold instead of the setpoint's, m."""
         sp, g = self.follower.setpoint, self.follower.gains
+        if z_d is not None:
+            sp = _replace(sp, z_d=z_d)
         z = est.z if est.z is not None and math.isfinite(est.z) else sp.z_d
         phi = est.phi if math.isfinite(est.phi) else 0.0
         theta = est.theta if math.isfinite(est.theta) else 0.0
@@ -562,7 +803,14 @@ class Engine:
             self._failsafe_latched = False
             self._fix_since_arm = False
             self._armed_t = self.t
+            # a new start: no fix, estimate, integral, corner or lost-wall history survives
             self.detector.reset()
+            self.fusion.reset(self.t)
+            self.estimate = self.fusion.propagate(self.t)
+            self.follower.reset_integral()
+            self.consistency.reset()
+            self._consistency_alerted = False
+            self._reset_situation()
             self._set_mode(SEARCHING, "armed by operator")
             return {"ok": True, "op": "arm", "applied": {"armed": bool(self.link.armed), "mode": self.mode}}
         if op == "disarm":
@@ -611,6 +859,10 @@ class Engine:
                 raise ValueError(f"{key}: unknown key; known: {known}")
         g = g.replace(**gain_changes) if gain_changes else g
         det = self.detector.config.replace(**det_changes) if det_changes else None
+        check_standoff(sp.x_d, self.config.min_standoff_m)
+        if det is not None and det.min_range_m > self.config.min_standoff_m:
+            raise ParameterError(f"min_range_m: {det.min_range_m:g} m is beyond the minimum "
+                                 f"standoff {self.config.min_standoff_m:g} m")
         # all validated: apply
         self.follower.setpoint, self.follower.gains = sp, g
         if det is not None:
@@ -637,7 +889,10 @@ class Engine:
         for k, v in self.detector.config.as_dict().items():
             if v is None:
                 continue
-            lines.append(f'{k} = "{v}"' if isinstance(v, str) else f"{k} = {v!r}")
+            if isinstance(v, bool):
+                lines.append(f"{k} = {'true' if v else 'false'}")
+            else:
+                lines.append(f'{k} = "{v}"' if isinstance(v, str) else f"{k} = {v!r}")
         return "\n".join(lines) + "\n"
 
     # ----------------------------------------------------------------------------------------
@@ -646,7 +901,8 @@ class Engine:
     def _estimate_dict(est: Estimate | None) -> dict | None:
         if est is None:
             return None
-        keys = ("x", "psi", "z", "ydot", "u", "v", "w", "r", "phi", "theta", "fix_age_s")
+        keys = ("x", "psi", "z", "ydot", "u", "v", "w", "r", "phi", "theta", "fix_age_s",
+                "var_x", "var_psi")
         d = {k: _f(getattr(est, k, math.nan)) for k in keys}
         d["valid"] = bool(est.valid)
         return d
@@ -659,7 +915,13 @@ class Engine:
         return {"t": _f(fix.t), "x": _f(fix.x), "psi": _f(fix.psi), "inliers": int(fix.inliers),
                 "inlier_ratio": _f(fix.inlier_ratio), "rms_m": _f(fix.rms_m),
                 "accepted": bool(fix.accepted), "reason": fix.reason, "method": fix.method,
-                "alternatives": alt, "compute_ms": _f(fix.compute_ms)}
+                "alternatives": alt, "compute_ms": _f(fix.compute_ms),
+                "extent": [_f(fix.extent[0]), _f(fix.extent[1])],
+                "end_seen": [bool(fix.end_seen[0]), bool(fix.end_seen[1])], "nis": _f(fix.nis),
+                "others": [{"x": _f(ln.x), "psi": _f(ln.psi), "inliers": int(ln.inliers),
+                            "angle_deg": _f(math.degrees(ln.angle)),
+                            "corner": [_f(ln.corner[0]), _f(ln.corner[1])],
+                            "corner_s": _f(ln.corner_s)} for ln in fix.others]}
 
     def telemetry(self) -> dict:
         """JSON-able snapshot of the engine (schema in docs/ARCHITECTURE.md and the module docstring)."""
@@ -690,8 +952,25 @@ class Engine:
             "loop": self.stats.summary(self.config.control_rate_hz),
             "links": links, "alerts": list(self.alerts), "frame_id": self.frame_id,
             "fixes_accepted": self.fixes_accepted, "fixes_rejected": self.fixes_rejected,
-            "truth": truth,
+            "truth": truth, "consistency": {k: (_f(v) if isinstance(v, float) else v)
+                                            for k, v in self.consistency.summary().items()},
+            "situation": self.situation(),
         }
+
+    def situation(self) -> dict:
+        """What the mode logic sees (telemetry ``situation``): the visible end and an inner
+        corner ahead (m, from the last accepted fix; None if not seen), corners turned, time
+        in LOST WALL and its alert level, the failsafe action in force and the settings."""
+        cfg, ln = self.config, self._corner
+        return {"end_ahead_m": _f(self._end_ahead),
+                "corner_ahead_m": _f(ln.x) if ln is not None else None,
+                "corners_turned": self.corners_turned,
+                "lost_for_s": _f(self.t - self._lost_since) if self._lost_since is not None else None,
+                "lost_level": self._lost_level, "failsafe_action": self._failsafe_action,
+                "wall_end_action": cfg.wall_end_action, "corner_action": cfg.corner_action,
+                "wall_end_lookahead_m": cfg.wall_end_lookahead_m,
+                "min_standoff_m": cfg.min_standoff_m, "lost_hold_s": cfg.lost_hold_s,
+                "lost_failsafe_s": cfg.lost_failsafe_s}
 
 
 def _finite(v: Any) -> float:

@@ -14,6 +14,18 @@ treats them as bounded inputs), i.e. ``v1 = (u - l_y r, v + l_x r, w)``. The DVL
 taken as the velocity of CO: a DVL mounted elsewhere must be moved to CO upstream
 (``v_CO = v_DVL - omega x r_DVL``).
 
+Uncertainty: the estimate carries a variance for x and psi. A fix restarts the dead
+reckoning, so it sets the variance back to the fix's own noise figure ``R`` (the detector's
+``fix_sigma_x_m``, ``fix_sigma_psi_deg``); from there it grows with the dead-reckoning time
+``a`` since the fix's capture, as a velocity and a yaw-rate error held over ``a``::
+
+    P_x(a) = R_x + (sigma_v a)^2,      P_psi(a) = R_psi + (sigma_r a)^2
+
+with ``sigma_v`` = 0.01 m/s (DVL noise and bias, the sonar point's unmeasured roll/pitch
+motion in waves) and ``sigma_r`` = 0.05 deg/s (gyro), :class:`WallEstimator`'s
+``dr_sigma_v_mps`` and ``dr_sigma_r_deg_s``. The detector's innovation gate judges each fix
+against it; :class:`ConsistencyMonitor` watches the mean normalised innovation.
+
 Timing: every control tick :meth:`WallEstimator.propagate` integrates from the previous
 tick with the trapezoidal rule on the latest sensor values and keeps a short history of
 (tick time, inputs, state). A fix captured at ``fix.t`` and delivered later restarts the
@@ -30,8 +42,15 @@ from typing import NamedTuple
 
 import numpy as np
 
+from core.detect.config import DetectorConfig
 from core.fossen import SONAR_LEVER_ARM, J1, wrap
 from core.messages import AttitudeSample, DepthSample, DvlSample, GyroSample
+from core.validate import positive
+
+_DEFAULT_DETECTOR = DetectorConfig()
+#: a fix's variance (x m^2, psi rad^2) from the detector's default noise figures
+DEFAULT_FIX_VARIANCE = (_DEFAULT_DETECTOR.fix_sigma_x_m ** 2,
+                        math.radians(_DEFAULT_DETECTOR.fix_sigma_psi_deg) ** 2)
 
 
 @dataclass(frozen=True, slots=True)
@@ -64,6 +83,9 @@ class Estimate:
         ``max_fix_age_s``, the DVL and gyro are live and the depth is known.
     status : str
         "ok", or what makes the estimate invalid.
+    var_x, var_psi : float
+        Variance of x (m^2) and psi (rad^2): the last fix's noise figure grown with the
+        dead-reckoning time since (module docstring); inf before the first fix.
     """
 
     t: float
@@ -80,6 +102,8 @@ class Estimate:
     fix_age_s: float
     valid: bool
     status: str = "ok"
+    var_x: float = math.inf
+    var_psi: float = math.inf
 
 
 def distance_rate(psi: float, phi: float, theta: float, v1: np.ndarray) -> float:
@@ -156,11 +180,16 @@ class WallEstimator:
         The estimate is invalid when the last fix was captured longer ago than this.
     history_s : float
         How far back ticks are kept for capture-time correction; older fixes are refused.
+    dr_sigma_v_mps : float
+        Velocity error held over dead reckoning, m/s (the growth of ``var_x``).
+    dr_sigma_r_deg_s : float
+        Yaw-rate error held over dead reckoning, deg/s (the growth of ``var_psi``).
     """
 
     def __init__(self, lever_arm: tuple[float, float, float] = SONAR_LEVER_ARM, *,
                  dvl_hold_s: float = 1.0, gyro_timeout_s: float = 0.5,
-                 max_fix_age_s: float = 5.0, history_s: float = 3.0) -> None:
+                 max_fix_age_s: float = 5.0, history_s: float = 3.0,
+                 dr_sigma_v_mps: float = 0.01, dr_sigma_r_deg_s: float = 0.05) -> None:
         la = np.asarray(lever_arm, dtype=float)
         if la.shape != (3,) or not np.all(np.isfinite(la)):
             raise ValueError(f"lever_arm: expected 3 finite numbers (m), got {lever_arm!r}")
@@ -168,6 +197,9 @@ class WallEstimator:
                         ("max_fix_age_s", max_fix_age_s), ("history_s", history_s)):
             if not (isinstance(v, (int, float)) and v > 0 and math.isfinite(v)):
                 raise ValueError(f"{name}: {v!r} must be a positive number of seconds")
+        self.dr_sigma_v_mps = positive("dr_sigma_v_mps", dr_sigma_v_mps)
+        self.dr_sigma_r = math.radians(positive("dr_sigma_r_deg_s", dr_sigma_r_deg_s))
+        self._fix_var = (math.inf, math.inf)
         self.lever_arm = (float(la[0]), float(la[1]), float(la[2]))
         self.dvl_hold_s = float(dvl_hold_s)
         self.gyro_timeout_s = float(gyro_timeout_s)
@@ -301,12 +333,21 @@ class WallEstimator:
         ydot = (along_wall_rate(tick.psi, inp.phi, inp.theta, np.asarray(inp.v1))
                 if math.isfinite(tick.psi) else math.nan)
         psi = wrap(tick.psi) if math.isfinite(tick.psi) else tick.psi  # integrated unwrapped
+        var_x, var_psi = self.variance_at(t) if math.isfinite(tick.x) else (math.inf, math.inf)
         return Estimate(t=t, x=tick.x, psi=psi, z=z, ydot=ydot, u=uvw[0], v=uvw[1],
                         w=uvw[2], r=inp.r, phi=inp.phi, theta=inp.theta, fix_age_s=age,
-                        valid=status == "ok", status=status)
+                        valid=status == "ok", status=status, var_x=var_x, var_psi=var_psi)
 
     # ---------------------------------------------------------------------- fixes
-    def on_fix(self, fix) -> bool:
+    def reset(self, t: float) -> None:
+        """Forget every fix and the tick history (arming does so), keep the latest sensor
+        samples, and start the history again at ``t`` as a new estimator would."""
+        self._ticks = deque()
+        self._fix_t = -math.inf
+        self._fix_var = (math.inf, math.inf)
+        self.propagate(t)
+
+    def on_fix(self, fix, variance: tuple[float, float] = DEFAULT_FIX_VARIANCE) -> bool:
         """Restart the dead reckoning from an accepted sonar fix at its capture time.
 
         The state at ``fix.t`` becomes (fix.x, fix.psi); the ticks stored after ``fix.t``
@@ -317,6 +358,8 @@ class WallEstimator:
         ----------
         fix : core.detect.WallFix
             Only ``accepted`` fixes with finite x, psi are used.
+        variance : (float, float)
+            The fix's noise figure (x m^2, psi rad^2): the estimate's variance restarts there.
 
         Returns
         -------
@@ -359,6 +402,7 @@ class WallEstimator:
                 new.append(self._step(new[-1], tk.t, tk.inp))
             self._ticks = deque(new)
         self._fix_t = tc
+        self._fix_var = (float(variance[0]), float(variance[1]))
         self.fixes_applied += 1
         return True
 
@@ -391,6 +435,60 @@ class WallEstimator:
         f = (t - a.t) / (b.t - a.t)
         return a.x + f * (b.x - a.x), wrap(a.psi + f * (b.psi - a.psi))
 
+    def variance_at(self, t: float) -> tuple[float, float]:
+        """Variance (x m^2, psi rad^2) of the estimate at time ``t``: the last fix's noise
+        figure grown with the dead-reckoning time since its capture (module docstring);
+        (inf, inf) before the first fix."""
+        a = max(0.0, float(t) - self._fix_t)
+        if not math.isfinite(a):
+            return math.inf, math.inf
+        rx, rpsi = self._fix_var
+        return rx + (self.dr_sigma_v_mps * a) ** 2, rpsi + (self.dr_sigma_r * a) ** 2
+
     def fix_age(self, t: float) -> float:
         """Time since the capture of the last applied fix, s (inf if none)."""
         return float(t) - self._fix_t
+
+
+class ConsistencyMonitor:
+    """Estimator consistency: the mean normalised innovation squared (NIS) of the last
+    ``window`` fixes. For a consistent estimator the NIS of a 2-D innovation averages 2;
+    a mean above ``limit`` says fixes and prediction keep disagreeing (a wrong model, a
+    biased sensor, or a detector locked on something else).
+
+    Parameters
+    ----------
+    window : int
+        Fixes averaged (default 10, 5 s at 2 Hz).
+    limit : float
+        Mean NIS above which :attr:`alert` is raised (default 6.0, three times the
+        consistent mean; the per-fix gate is at 9.21).
+    """
+
+    def __init__(self, window: int = 10, limit: float = 6.0) -> None:
+        if not (isinstance(window, int) and window >= 1):
+            raise ValueError(f"window: {window!r} must be an integer >= 1")
+        self.limit = positive("limit", limit)
+        self._nis: deque[float] = deque(maxlen=window)
+
+    def reset(self) -> None:
+        self._nis.clear()
+
+    def add(self, nis: float) -> None:
+        """Record one fix's NIS (NaN, e.g. no prediction yet, is skipped)."""
+        if math.isfinite(nis):
+            self._nis.append(float(nis))
+
+    @property
+    def mean(self) -> float:
+        """Mean NIS over the window, NaN while empty."""
+        return float(np.mean(self._nis)) if self._nis else math.nan
+
+    @property
+    def alert(self) -> bool:
+        """True when the window is full and its mean NIS exceeds ``limit``."""
+        return len(self._nis) == self._nis.maxlen and self.mean > self.limit
+
+    def summary(self) -> dict:
+        return {"nis_mean": self.mean, "window": self._nis.maxlen, "n": len(self._nis),
+                "limit": self.limit, "alert": self.alert}

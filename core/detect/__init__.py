@@ -22,17 +22,21 @@ The package, one concern a module:
 - :mod:`core.detect.search`: smoothing and the first-return search (a compiled streaming
   kernel and its readable numpy reference), :func:`first_returns`;
 - :mod:`core.detect.fits`: the line fits (RANSAC, least squares, Hough);
-- :mod:`core.detect.gating`: the plausibility gates, each rejection with its reason;
+- :mod:`core.detect.extent`: the line's visible extent, its ends, further lines and corners;
+- :mod:`core.detect.gating`: the plausibility gates (innovation gate included), each
+  rejection with its reason;
 - :mod:`core.detect.detector`: :class:`WallFix` and the :class:`WallDetector` facade.
 """
 from core.detect.config import FITS, SMOOTH_MODES, DetectorConfig
-from core.detect.detector import WallDetector, WallFix
+from core.detect.detector import WallDetector, WallFix, normalised_innovation
+from core.detect.extent import WallLine
 from core.detect.fits import (HOUGH_COARSE_DEG, HOUGH_COARSE_M, HOUGH_FINE_DEG, HOUGH_FINE_M,
                               HOUGH_FINE_SPAN_DEG, HOUGH_FINE_SPAN_M, HOUGH_PSI_MAX_DEG,
                               _normal_to_pose, fit_hough, fit_lsq, fit_ransac, tls_line)
 from core.detect.search import first_returns, gaussian_kernel
 
-__all__ = ["DetectorConfig", "FITS", "SMOOTH_MODES", "WallDetector", "WallFix", "first_returns",
+__all__ = ["DetectorConfig", "FITS", "SMOOTH_MODES", "WallDetector", "WallFix", "WallLine",
+           "normalised_innovation", "first_returns",
            "fit_hough", "fit_lsq", "fit_ransac", "gaussian_kernel", "tls_line",
            "HOUGH_COARSE_DEG", "HOUGH_COARSE_M", "HOUGH_FINE_DEG", "HOUGH_FINE_M",
            "HOUGH_FINE_SPAN_DEG", "HOUGH_FINE_SPAN_M", "HOUGH_PSI_MAX_DEG"]

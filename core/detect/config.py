@@ -5,7 +5,7 @@ import math
 from dataclasses import dataclass, fields, replace as _dc_replace
 from typing import Any
 
-from core.validate import ParameterError, bounded, choice, integer
+from core.validate import ParameterError, bounded, choice, flag, integer
 
 FITS = ("ransac", "lsq", "hough")
 SMOOTH_MODES = ("2d", "range")
@@ -53,6 +53,21 @@ class DetectorConfig:
         0 = never, [0, 1000].
     seed : int, default 0
         Seed of the RANSAC sampler, [0, 2**63 - 1].
+    fix_sigma_x_m : float, default 0.02
+        Noise figure of a fix's distance (one standard deviation), (0, 5] m: the variance
+        the fused estimate restarts from at each fix and the fix's share of the innovation
+        variance. Measured on the simulator: fixes 1.7 cm long (range bias) with 0.5 mm
+        spread, innovations 1.1 mm (calm) and 11 mm (medium waves) standard deviation.
+    fix_sigma_psi_deg : float, default 1.0
+        Noise figure of a fix's angle, (0, 45] deg (measured: 0.02 deg spread, innovations
+        0.03 deg).
+    innovation_chi2 : float, default 9.21
+        Innovation gate: a fix whose normalised innovation squared (2 degrees of freedom,
+        ``dx^2 / S_x + dpsi^2 / S_psi`` with ``S = P + R``) exceeds this is rejected; 9.21
+        is the chi-square 99 % point. 0 = off (the fixed jump limits only), [0, 1000].
+    second_line : bool, default True
+        Also fit up to two further lines on the returns the wall's line leaves (sequential
+        RANSAC), for corners: ``WallFix.others``.
     """
 
     smooth_px: int = 7
@@ -70,6 +85,10 @@ class DetectorConfig:
     max_jump_psi_deg: float = 15.0
     reacquire_frames: int = 3
     seed: int = 0
+    fix_sigma_x_m: float = 0.02
+    fix_sigma_psi_deg: float = 1.0
+    innovation_chi2: float = 9.21
+    second_line: bool = True
 
     def __post_init__(self) -> None:
         set_ = object.__setattr__
@@ -99,6 +118,12 @@ class DetectorConfig:
                                                180.0, lo_open=True, unit="deg"))
         set_(self, "reacquire_frames", integer("reacquire_frames", self.reacquire_frames, 0, 1000))
         set_(self, "seed", integer("seed", self.seed, 0, 2**63 - 1))
+        set_(self, "fix_sigma_x_m", bounded("fix_sigma_x_m", self.fix_sigma_x_m, 0.0, 5.0,
+                                            lo_open=True, unit="m"))
+        set_(self, "fix_sigma_psi_deg", bounded("fix_sigma_psi_deg", self.fix_sigma_psi_deg, 0.0,
+                                                45.0, lo_open=True, unit="deg"))
+        set_(self, "innovation_chi2", bounded("innovation_chi2", self.innovation_chi2, 0.0, 1000.0))
+        set_(self, "second_line", flag("second_line", self.second_line))
 
     def replace(self, **changes: Any) -> "DetectorConfig":
         """A validated copy with ``changes`` applied; raises ValueError and changes nothing

@@ -11,9 +11,11 @@ from typing import Any
 import numpy as np
 
 from core.detect.config import FITS, DetectorConfig
+from core.detect.extent import WallLine, beam_ranges, ends_seen, make_line, visible_extent
 from core.detect.fits import _normal_to_pose, fit_hough, fit_lsq, fit_ransac
 from core.detect.gating import FixGate
 from core.detect.search import _warm_search, first_returns
+from core.fossen import wrap
 from core.messages import SonarFrame
 
 
@@ -50,6 +52,19 @@ class WallFix:
         the detector's ``compare_fits`` is False.
     compute_ms : float
         Wall-clock time spent in :meth:`WallDetector.detect`, ms.
+    extent : (float, float)
+        Visible extent of the wall: the interval (s_min, s_max) along it covered by the
+        inliers, m, with ``s`` along the wall frame's y axis from the foot of the
+        perpendicular from the sonar (:mod:`core.detect.extent`); NaN without a fit.
+    end_seen : (bool, bool)
+        Whether the fan sees past the low / high end of the extent (returns beyond it absent
+        or belonging to something else): the wall ends there.
+    others : tuple of WallLine
+        Further lines among the returns the wall's line leaves (a second wall; its angle to
+        the wall and the corner), most inliers first; empty when none has ``min_inliers``.
+    nis : float
+        Normalised innovation squared against the prediction and its variance (NaN when no
+        variance was given): what the innovation gate judged.
     """
 
     t: float
@@ -65,10 +80,31 @@ class WallFix:
     reason: str
     alternatives: dict[str, tuple[float, float]] = field(default_factory=dict)
     compute_ms: float = 0.0
+    extent: tuple[float, float] = (math.nan, math.nan)
+    end_seen: tuple[bool, bool] = (False, False)
+    others: tuple[WallLine, ...] = ()
+    nis: float = math.nan
 
     @property
     def psi_deg(self) -> float:
         return math.degrees(self.psi)
+
+    @property
+    def second(self) -> WallLine | None:
+        """The second line (most inliers among :attr:`others`), or None."""
+        return self.others[0] if self.others else None
+
+
+def normalised_innovation(x: float, psi: float, ref: tuple[float, float],
+                          var: tuple[float, float], cfg: DetectorConfig) -> float:
+    """Normalised innovation squared of a fix, 2 degrees of freedom:
+    ``dx^2 / (P_x + R_x) + dpsi^2 / (P_psi + R_psi)`` with the prediction ``ref`` = (x, psi)
+    (m, rad), its variance ``var`` = (P_x m^2, P_psi rad^2) and the fix noise figures R of
+    ``cfg`` (``fix_sigma_x_m``, ``fix_sigma_psi_deg``). NaN if anything is not finite."""
+    rx, rpsi = cfg.fix_sigma_x_m ** 2, math.radians(cfg.fix_sigma_psi_deg) ** 2
+    dx, dpsi = x - float(ref[0]), wrap(psi - float(ref[1]))
+    v = dx * dx / (float(var[0]) + rx) + dpsi * dpsi / (float(var[1]) + rpsi)
+    return v if math.isfinite(v) else math.nan
 
 
 # --------------------------------------------------------------------------------------------
@@ -114,6 +150,7 @@ class WallDetector:
         if not isinstance(self._config, DetectorConfig):
             raise ValueError(f"config: expected a DetectorConfig, got {type(config).__name__}")
         self._rng = np.random.default_rng(self._config.seed)
+        self._rng2 = np.random.default_rng((self._config.seed, 1))  # further lines only
         _warm_search(self._config)  # compiled (or loaded) now, not on the first frame
         self._last: WallFix | None = None
         self._gate = FixGate()
@@ -145,6 +182,7 @@ class WallDetector:
         new = self._config.replace(**changes)
         if new.seed != self._config.seed:
             self._rng = np.random.default_rng(new.seed)
+            self._rng2 = np.random.default_rng((new.seed, 1))
         self._config = new
         return new
 
@@ -153,8 +191,8 @@ class WallDetector:
         self._last = None
         self._gate.reset()
 
-    def detect(self, frame: SonarFrame, predicted: tuple[float, float] | None = None
-               ) -> WallFix:
+    def detect(self, frame: SonarFrame, predicted: tuple[float, float] | None = None,
+               predicted_var: tuple[float, float] | None = None) -> WallFix:
         """Detect the wall in one frame.
 
         Parameters
@@ -162,15 +200,20 @@ class WallDetector:
         frame : SonarFrame
             image (n_bins, n_beams) uint8; bearings (n_beams,) rad.
         predicted : (x, psi) or None
-            Fused estimate at the frame's capture time, m and rad, for the jump gate; if
-            None the last accepted fix is used (no gate before the first one).
+            Fused estimate at the frame's capture time, m and rad, for the gates; if None
+            the last accepted fix is used (no gate before the first one). When further lines
+            are found, the one nearest the prediction is the wall.
+        predicted_var : (P_x, P_psi) or None
+            Variance of ``predicted``, m^2 and rad^2: with it the innovation gate
+            (``innovation_chi2``) judges the fix; None: the fixed jump limits only.
 
         Returns
         -------
         WallFix
             ``accepted`` False with the ``reason`` when there is no credible wall (too few
-            points or inliers, low inlier ratio, wall not in front) or the fix jumps
-            implausibly from the prediction.
+            points or inliers, low inlier ratio, wall not in front), its innovation is
+            implausible against the prediction's variance, or it jumps beyond the fixed
+            limits.
         """
         t0 = time.perf_counter()
         cfg = self._config
@@ -191,28 +234,83 @@ class WallDetector:
                 lines[m] = fit_lsq(p64) if m == "lsq" else fit_hough(p64)
         poses = {m: (_normal_to_pose(*ln) if ln is not None else (math.nan, math.nan))
                  for m, ln in lines.items()}
-        x, psi = poses[method]
-        line = lines[method]
-        if line is not None:
-            dist = np.abs(p64 @ line[0] - line[1])
-            mask = dist < cfg.ransac_tol_m
-            inl = int(mask.sum())
-            rms = float(np.sqrt(np.mean(dist[mask] ** 2))) if inl else math.nan
-        else:
-            mask = np.zeros(N, bool)
-            inl, rms = 0, math.nan
-        ratio = inl / N if N else 0.0
         alternatives = {m: poses[m] for m in lines if m != method}
 
         ref = predicted
         if ref is None and self._last is not None:
             ref = (self._last.x, self._last.psi)
-        reason = self._gate.judge(cfg, N, inl, ratio, x, psi, ref)
+        if ref is not None and not (math.isfinite(ref[0]) and math.isfinite(ref[1])):
+            ref = None
+        var = None
+        if (predicted is not None and predicted_var is not None
+                and math.isfinite(predicted_var[0]) and math.isfinite(predicted_var[1])):
+            var = (float(predicted_var[0]), float(predicted_var[1]))
+
+        # the wall's line and any further lines (sequential fits on the leftover returns)
+        cands: list[tuple[np.ndarray, float, np.ndarray]] = []
+        line = lines[method]
+        if line is not None:
+            n1, c1 = (-line[0], -line[1]) if line[1] < 0.0 else (line[0], line[1])
+            cands.append((n1, c1, np.abs(p64 @ n1 - c1) < cfg.ransac_tol_m))
+            if cfg.second_line:
+                left = ~cands[0][2]
+                for _ in range(2):
+                    if int(left.sum()) < cfg.min_inliers:
+                        break
+                    idx = np.flatnonzero(left)
+                    rs = fit_ransac(p64[idx], cfg.ransac_tol_m, cfg.ransac_iters, self._rng2)
+                    if rs is None:
+                        break
+                    n2, c2 = rs[0], rs[1]
+                    m2 = left & (np.abs(p64 @ n2 - c2) < cfg.ransac_tol_m)
+                    if int(m2.sum()) < cfg.min_inliers:
+                        break
+                    cands.append((n2, c2, m2))
+                    left &= ~m2
+        if ref is not None and len(cands) > 1:
+            def score(cand):
+                x_c, psi_c = _normal_to_pose(cand[0], cand[1])
+                if var is not None:
+                    return normalised_innovation(x_c, psi_c, ref, var, cfg)
+                return (((x_c - ref[0]) / cfg.max_jump_x_m) ** 2
+                        + (wrap(psi_c - ref[1]) / math.radians(cfg.max_jump_psi_deg)) ** 2)
+            best = min(range(len(cands)), key=lambda i: (score(cands[i]), i))
+            cands.insert(0, cands.pop(best))
+        others: tuple[WallLine, ...] = ()
+        extent, end_seen = (math.nan, math.nan), (False, False)
+        if cands:
+            n1, c1, mask = cands[0]
+            x, psi = _normal_to_pose(n1, c1)
+            dist = np.abs(p64 @ n1 - c1)
+            inl = int(mask.sum())
+            rms = float(np.sqrt(np.mean(dist[mask] ** 2))) if inl else math.nan
+            others = tuple(sorted((make_line(p64, m2, n2, c2, n1, c1, psi)
+                                   for n2, c2, m2 in cands[1:]), key=lambda ln: -ln.inliers))
+            extent = visible_extent(p64, mask, n1)
+            bearings = np.asarray(frame.bearings, dtype=np.float64)
+            r_max = frame.range_start + frame.image.shape[0] * frame.bin_m
+            if cfg.max_range_m is not None:
+                r_max = min(r_max, cfg.max_range_m)
+            if cfg.beam_limit_deg is not None:
+                bearings = bearings[np.abs(bearings) <= math.radians(cfg.beam_limit_deg) + 1e-12]
+            end_seen = ends_seen(n1, c1, extent, beam_ranges(p64, bearings), bearings,
+                                 cfg.min_range_m, r_max, cfg.ransac_tol_m)
+        else:
+            x, psi = poses[method]
+            mask = np.zeros(N, bool)
+            inl, rms = 0, math.nan
+        # returns on the other walls are not clutter: the ratio counts the rest
+        explained = sum(ln.inliers for ln in others)
+        ratio = inl / (N - explained) if N - explained > 0 else 0.0
+        nis = (normalised_innovation(x, psi, ref, var, cfg)
+               if ref is not None and var is not None else math.nan)
+        reason = self._gate.judge(cfg, N, inl, ratio, x, psi, ref, nis)
         accepted = reason == "ok"
         fix = WallFix(t=float(frame.t), x=x, psi=psi, inliers=inl, inlier_ratio=ratio,
                       rms_m=rms, points=pts, inlier_mask=mask, method=method,
                       accepted=accepted, reason=reason, alternatives=alternatives,
-                      compute_ms=(time.perf_counter() - t0) * 1e3)
+                      compute_ms=(time.perf_counter() - t0) * 1e3, extent=extent,
+                      end_seen=end_seen, others=others, nis=nis)
         if accepted:
             self._last = fix
         return fix

@@ -1,5 +1,6 @@
-"""Plausibility gates of a wall fix: enough points and inliers, a wall in front, and no
-implausible jump from the prediction; every rejection comes with its reason.
+"""Plausibility gates of a wall fix: enough points and inliers, a wall in front, an
+innovation that the prediction's variance explains (chi-square) and no implausible jump from
+the prediction; every rejection comes with its reason.
 """
 from __future__ import annotations
 
@@ -21,7 +22,7 @@ class FixGate:
         self._jumps = []
 
     def judge(self, cfg: DetectorConfig, N: int, inl: int, ratio: float, x: float,
-              psi: float, ref: tuple[float, float] | None) -> str:
+              psi: float, ref: tuple[float, float] | None, nis: float = math.nan) -> str:
         """"ok" when the fix may drive the controller, else why not.
 
         Parameters
@@ -34,6 +35,12 @@ class FixGate:
         ref : (x, psi) or None
             What the fix is compared with for the jump gate, m and rad (the prediction or
             the last accepted fix); None: no jump gate.
+        nis : float
+            Normalised innovation squared against the prediction's variance
+            (:func:`core.detect.detector.normalised_innovation`); NaN: no innovation gate.
+            Above ``cfg.innovation_chi2`` the fix is rejected. Such rejections do not count
+            towards re-acquisition: the variance grows with dead-reckoning time, so the gate
+            widens by itself when the prediction is old.
         """
         if N < cfg.min_inliers:
             return f"too few points ({N} < {cfg.min_inliers})"
@@ -48,6 +55,8 @@ class FixGate:
         if ref is None or not (math.isfinite(ref[0]) and math.isfinite(ref[1])):
             self._jumps = []
             return "ok"
+        if cfg.innovation_chi2 > 0.0 and math.isfinite(nis) and nis > cfg.innovation_chi2:
+            return f"innovation {nis:.1f} > chi2 {cfg.innovation_chi2:.2f}"
         dx = abs(x - float(ref[0]))
         dpsi = abs(wrap(psi - float(ref[1])))
         lim_psi = math.radians(cfg.max_jump_psi_deg)

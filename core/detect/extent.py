@@ -1,0 +1,155 @@
+"""What a fitted wall line covers: its visible extent along the wall, whether the fan sees
+past either end, and further lines among the leftover returns (a second wall, a corner).
+
+Sonar frame {s}: X forward, Y starboard. A line is ``n . p = c`` with ``|n| = 1``, ``c >= 0``
+(``n`` points from the sonar into the wall). Along the wall the coordinate is
+
+    s = a . p,     a = z x n = (-n_Y, n_X)
+
+which is the wall frame's y axis seen from the sonar (docs/ARCHITECTURE.md), so ``s``
+grows in the direction a positive ``ydot_d`` moves the vehicle, and ``s = 0`` is the foot of
+the perpendicular from the sonar onto the wall.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from core.fossen import wrap
+
+#: a return counts as on the line within this many inlier tolerances
+ON_LINE_TOLS = 3.0
+#: beams just past an end that must all miss the line for the end to count as seen
+END_BEAMS = 3
+#: a beam's hit on the extended line must lie at least this far past the end, m
+END_MARGIN_M = 0.1
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class WallLine:
+    """A further line among the returns the wall's line leaves (a second wall).
+
+    Attributes
+    ----------
+    x : float
+        Distance from the sonar to this line, m.
+    psi : float
+        Yaw relative to this line's normal, rad (as ``WallFix.psi``).
+    inliers : int
+        Returns within the inlier tolerance of it.
+    angle : float
+        ``wrap(psi_wall - psi)``, rad: the turn from the wall's normal to this line's normal
+        (+pi/2 for an inner corner ahead in +s, -pi/2 for one in -s).
+    corner : (float, float)
+        Where this line meets the wall's line, sonar frame (X, Y), m (NaN if parallel).
+    corner_s : float
+        The corner's along-wall coordinate ``s`` on the wall's line, m (NaN if parallel).
+    inlier_mask : ndarray, shape (N,), bool
+        Which first-return points belong to this line.
+    """
+
+    x: float
+    psi: float
+    inliers: int
+    angle: float
+    corner: tuple[float, float]
+    corner_s: float
+    inlier_mask: np.ndarray
+
+    @property
+    def inner_corner_side(self) -> int:
+        """+1 or -1: the side (sign of s) on which this line closes an inner corner with the
+        wall (its normal points that way along the wall), 0 if it does not."""
+        if not math.isfinite(self.corner_s):
+            return 0
+        side = 1 if math.sin(self.angle) > 0.0 else -1
+        return side if side * self.corner_s > 0.0 else 0
+
+
+def along_axis(n: np.ndarray) -> np.ndarray:
+    """The along-wall unit vector ``a = z x n`` in {s}, shape (2,)."""
+    return np.array([-float(n[1]), float(n[0])])
+
+
+def visible_extent(points: np.ndarray, mask: np.ndarray, n: np.ndarray) -> tuple[float, float]:
+    """(s_min, s_max), m: the interval along the wall covered by the inlier returns.
+
+    Parameters
+    ----------
+    points : ndarray, shape (N, 2), m;  mask : ndarray, shape (N,), bool;  n : line normal (2,)
+    """
+    if not mask.any():
+        return math.nan, math.nan
+    s = points[mask] @ along_axis(n)
+    return float(s.min()), float(s.max())
+
+
+def beam_ranges(points: np.ndarray, bearings: np.ndarray) -> np.ndarray:
+    """First-return range of every beam, m (NaN where a beam had none), shape (n_beams,)."""
+    out = np.full(bearings.shape[0], math.nan)
+    if points.shape[0] == 0 or bearings.shape[0] == 0:
+        return out
+    pb = np.arctan2(points[:, 1], points[:, 0])
+    k = np.clip(np.searchsorted(bearings, pb), 1, max(1, bearings.shape[0] - 1))
+    k0 = k - 1
+    nearer = np.abs(bearings[np.minimum(k, bearings.shape[0] - 1)] - pb) < np.abs(bearings[k0] - pb)
+    idx = np.where(nearer, np.minimum(k, bearings.shape[0] - 1), k0)
+    out[idx] = np.hypot(points[:, 0], points[:, 1])
+    return out
+
+
+def ends_seen(n: np.ndarray, c: float, extent: tuple[float, float], ranges: np.ndarray,
+              bearings: np.ndarray, r_min: float, r_max: float, tol: float
+              ) -> tuple[bool, bool]:
+    """Whether the fan sees past the (low, high) end of the visible extent.
+
+    An end counts as seen when the ``END_BEAMS`` beams nearest past it whose ray would meet
+    the extended line inside ``[r_min, r_max]`` all miss it: no return there (absent), or a
+    first return off the line (something else, e.g. a wall across the corner, nearer).
+    Beams whose ray would meet the line out of range, or no beams past the end at all (the
+    line runs to the edge of the fan), tell nothing: not seen.
+    """
+    if not (math.isfinite(extent[0]) and math.isfinite(extent[1])):
+        return False, False
+    a = along_axis(n)
+    d = np.stack([np.cos(bearings), np.sin(bearings)], axis=1)
+    nd = d @ n
+    with np.errstate(divide="ignore", invalid="ignore"):
+        rho = np.where(nd > 1e-3, c / nd, math.inf)
+    s_hit = rho * (d @ a)
+    usable = (rho >= r_min) & (rho <= r_max)
+    off = ~(np.abs(ranges - rho) <= ON_LINE_TOLS * tol)   # NaN range (absent) counts as off
+    seen = []
+    for side, lim in ((-1, extent[0]), (1, extent[1])):
+        past = usable & (side * (s_hit - lim) > END_MARGIN_M)
+        idx = np.flatnonzero(past)
+        if idx.size < END_BEAMS:
+            seen.append(False)
+            continue
+        nearest = idx[np.argsort(side * s_hit[idx])][:END_BEAMS]
+        seen.append(bool(off[nearest].all()))
+    return seen[0], seen[1]
+
+
+def corner_with(n1: np.ndarray, c1: float, n2: np.ndarray, c2: float
+                ) -> tuple[tuple[float, float], float]:
+    """Where line 2 meets line 1: ((X, Y) in {s}, its along coordinate s on line 1); NaN
+    when the lines are (nearly) parallel."""
+    A = np.array([n1, n2], dtype=float)
+    if abs(np.linalg.det(A)) < 1e-6:
+        return (math.nan, math.nan), math.nan
+    p = np.linalg.solve(A, np.array([c1, c2]))
+    return (float(p[0]), float(p[1])), float(p @ along_axis(n1))
+
+
+def make_line(points: np.ndarray, mask: np.ndarray, n2: np.ndarray, c2: float,
+              n1: np.ndarray, c1: float, psi1: float) -> WallLine:
+    """A :class:`WallLine` for line 2 (``n2 . p = c2``) beside the wall's line 1."""
+    if c2 < 0.0:
+        n2, c2 = -n2, -c2
+    psi2 = float(math.atan2(-n2[1], n2[0]))
+    corner, cs = corner_with(n1, c1, n2, c2)
+    return WallLine(x=float(c2), psi=psi2, inliers=int(mask.sum()), angle=wrap(psi1 - psi2),
+                    corner=corner, corner_s=cs, inlier_mask=mask)
