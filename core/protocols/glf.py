@@ -25,6 +25,7 @@ schema of the ``.cfg`` are written our way). H.264-compressed images are refused
 """
 from __future__ import annotations
 
+import contextlib
 import io
 import math
 import struct
@@ -34,6 +35,7 @@ import zlib
 from dataclasses import dataclass
 from datetime import datetime, timedelta
 from pathlib import Path
+from typing import BinaryIO
 
 import numpy as np
 
@@ -279,8 +281,9 @@ class GlfStream(ByteStream):
                 out.append(img)
 
 
-def read_glf(path: str | Path) -> tuple[GlfConfig | None, list[GlfImage]]:
-    """Read a GLF file: its configuration and every image record, in order.
+def read_glf(path: str | Path | BinaryIO) -> tuple[GlfConfig | None, list[GlfImage]]:
+    """Read a GLF file (a path or an open seekable binary file): its configuration and every
+    image record, in order.
 
     Raises
     ------
@@ -290,8 +293,8 @@ def read_glf(path: str | Path) -> tuple[GlfConfig | None, list[GlfImage]]:
     FileNotFoundError
         No such file.
     """
-    path = Path(path)
     cfg_raw, cfg_name, data, dat_name = read_glf_members(path)
+    where = Path(str(getattr(path, "name", "<file>") if hasattr(path, "read") else path)).name
     cfg = _parse_cfg(cfg_raw, cfg_name) if cfg_raw is not None else None
     images = []
     o = 0
@@ -299,7 +302,7 @@ def read_glf(path: str | Path) -> tuple[GlfConfig | None, list[GlfImage]]:
         try:
             img, n = decode_glf_record(data, o)
         except DecodeError as e:
-            raise DecodeError(f"{path.name}:{dat_name}: {e}", e.offset) from None
+            raise DecodeError(f"{where}:{dat_name}: {e}", e.offset) from None
         if img is not None:
             images.append(img)
         o += n
@@ -324,9 +327,16 @@ def _read_member(zf: zipfile.ZipFile, info: zipfile.ZipInfo, limit: int, where: 
     return data
 
 
-def read_glf_members(path: str | Path, limit: int = MAX_MEMBER_BYTES) -> tuple[bytes | None, str, bytes, str]:
-    """The raw ``.cfg`` (None if absent) and ``.dat`` members of a GLF archive:
-    ``(cfg, cfg_name, dat, dat_name)``, each at most ``limit`` bytes.
+def _open_binary(src) -> tuple[contextlib.AbstractContextManager, str]:
+    """``src`` (a path, or an open seekable binary file) as a context giving the file, and its name."""
+    if hasattr(src, "read"):
+        return contextlib.nullcontext(src), Path(str(getattr(src, "name", "<file>"))).name
+    return open(src, "rb"), Path(src).name
+
+
+def read_glf_members(path: str | Path | BinaryIO, limit: int = MAX_MEMBER_BYTES) -> tuple[bytes | None, str, bytes, str]:
+    """The raw ``.cfg`` (None if absent) and ``.dat`` members of a GLF archive (a path or an
+    open seekable binary file): ``(cfg, cfg_name, dat, dat_name)``, each at most ``limit`` bytes.
 
     Raises
     ------
@@ -336,9 +346,8 @@ def read_glf_members(path: str | Path, limit: int = MAX_MEMBER_BYTES) -> tuple[b
     FileNotFoundError, IsADirectoryError, PermissionError
         The file cannot be opened.
     """
-    path = Path(path)
-    where = f"{path.name}"
-    with open(path, "rb") as fh:
+    opened, where = _open_binary(path)
+    with opened as fh:
         try:
             zf = zipfile.ZipFile(fh)
         except zipfile.BadZipFile:
