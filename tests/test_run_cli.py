@@ -25,3 +25,15 @@ def test_unwritable_csv_is_refused_before_the_run_starts(tmp_path, capsys):
     assert main(["paper-calm", "--record", str(rec), "--csv", str(tmp_path)]) == 2
     assert capsys.readouterr().err.strip() == f"sonarservo run: --csv: {str(tmp_path)!r} is a directory"
     assert not rec.exists()
+
+
+def test_vehicle_that_diverges_within_its_bounds_fails_the_run_in_one_line(tmp_path, capsys):
+    """Each [vehicle] value inside its bounds, together a 4 kg hull with no damping and 3x
+    thrust: it tumbles within seconds. That is a failed run, not a traceback."""
+    f = tmp_path / "tumble.toml"
+    undamped = "\n".join(f"{k} = 0.0" for k in ("Xu", "Yv", "Zw", "Kp", "Mq", "Nr",
+                                                 "Xuu", "Yvv", "Zww", "Kpp", "Mqq", "Nrr"))
+    f.write_text(f"[run]\nduration_s = 20\n[vehicle]\nm = 4.0\nthrust_gain = 3.0\n{undamped}\n")
+    assert main([str(f)]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("sonarservo run: the simulated vehicle diverged (")

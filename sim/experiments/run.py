@@ -286,6 +286,10 @@ def main(argv: list[str] | None = None) -> int:
     except (ScenarioError, ValueError) as exc:
         print(f"sonarservo run: {exc}", file=sys.stderr)
         return 2
+    except ArithmeticError as exc:  # FloatingPointError: in-bounds values that still diverge
+        print(f"sonarservo run: the simulated vehicle diverged ({exc}): the run failed; check "
+              f"the scenario's [vehicle] values together", file=sys.stderr)
+        return 1
     s = res["summary"]
     if args.json == "-":
         print(json.dumps(jsonable(s), indent=1))
