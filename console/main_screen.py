@@ -237,7 +237,11 @@ class MainScreen(Screen):
     def set_message(self, text: str, ok: bool | None = None) -> None:
         """The message line: what became of an entry or command (``ok``: applied, refused,
         or None for under way or information)."""
-        self.message = Text(text, style=MESSAGE_STYLES[ok])
+        # styled as a span: Textual drops a Text's own whole-text style, so a refusal showed
+        # in the default colour instead of bold red
+        msg = Text()
+        msg.append(text, style=MESSAGE_STYLES[ok])
+        self.message = msg
 
     def stop_sent(self) -> None:
         """Say that STOP went out (the app sends it, from any screen)."""
