@@ -117,3 +117,95 @@ def test_zero_padding_between_pd0_ensembles_is_a_warning_not_an_error(data_dir, 
     assert "offset 432: warning: 2 bytes between records skipped" in err and "4 records, 0 errors, 4 gaps" in err
     rc, recs, _ = run(capsys, "pd0", str(p), "--limit", "2")
     assert rc == 0 and len(recs) == 2
+
+
+def test_dev_zero_is_refused_unless_streaming_and_then_read_only_to_the_limit(capsys):
+    """/dev/zero grew memory without bound: a device is refused, naming the problem, and with
+    --stream it is read up to --max-bytes and no further."""
+    rc, recs, err = run(capsys, "pd0", "/dev/zero")
+    assert rc == 2 and recs == []
+    assert err.strip() == ("sonarservo decode: /dev/zero: is a character device, not a regular file: it may "
+                           "never end or block forever; give --stream to read it (at most --max-bytes, stopping "
+                           "after --idle-timeout s without data)")
+    rc, recs, err = run(capsys, "pd0", "/dev/zero", "--stream", "--max-bytes", "100000")
+    assert rc == 1 and recs == []
+    assert "warning: read limit of 100000 bytes reached (--max-bytes)" in err
+    assert "offset 0: no 7F 7F sync in 100000 bytes" in err
+
+
+def test_a_fifo_is_refused_without_stream_instead_of_blocking(tmp_path, capsys):
+    import os
+    fifo = tmp_path / "dvl.fifo"
+    os.mkfifo(fifo)
+    rc, _, err = run(capsys, "pd0", str(fifo))       # returns at once: nothing opens the FIFO
+    assert rc == 2 and f"{fifo}: is a FIFO, not a regular file" in err and "--stream" in err
+    rc, _, err = run(capsys, "glf", str(fifo))
+    assert rc == 2 and "a GLF archive must be a regular file" in err
+
+
+def test_stream_from_a_fifo_stops_after_the_idle_timeout_with_what_arrived(data_dir, tmp_path, capsys):
+    """A writer sends three ensembles and then goes quiet, holding the FIFO open: the decoder
+    prints the three and stops after --idle-timeout, saying why."""
+    import os
+    import threading
+    fifo = tmp_path / "dvl.fifo"
+    os.mkfifo(fifo)
+    data = (data_dir / "dvl/adcp_auv_51.pd0").read_bytes()[:432 * 3]
+    done = threading.Event()
+
+    def writer():
+        with open(fifo, "wb") as fh:      # blocks until the decoder opens the FIFO
+            fh.write(data)
+            fh.flush()
+            done.wait(30)                 # quiet, but open, until the decoder has finished
+
+    t = threading.Thread(target=writer, daemon=True)
+    t.start()
+    try:
+        rc, recs, err = run(capsys, "pd0", str(fifo), "--stream", "--idle-timeout", "0.5")
+    finally:
+        done.set()
+        t.join(10)
+    assert rc == 0 and [r["offset"] for r in recs] == [0, 432, 864]
+    assert "warning: no data for 0.5 s: stopped reading after 1296 bytes" in err
+
+
+def test_a_file_over_the_read_limit_is_refused_naming_both_sizes(data_dir, capsys):
+    p = data_dir / "dvl/adcp_auv_51.pd0"
+    rc, recs, err = run(capsys, "pd0", str(p), "--max-bytes", "10000")
+    assert rc == 2 and recs == []
+    assert f"{p}: is 22032 bytes, over the read limit of 10000 bytes (--max-bytes)" in err
+    rc, _, err = run(capsys, "pd0", str(p), "--max-bytes", "0")
+    assert rc == 2 and "must be a positive finite number" in err
+
+
+def test_bit_flipped_glf_archive_is_one_error_line_not_a_traceback(tmp_path, capsys):
+    img = make_glf_image(np.full((30, 8), 9, np.uint8), np.linspace(-1, 1, 8), 0.05)
+    p = write_glf(tmp_path / "s.glf", [img, img])
+    b = bytearray(p.read_bytes())
+    b[136 + 30 + 5 + 40] ^= 0x01                      # a byte of the .dat member: its CRC fails
+    p.write_bytes(bytes(b))
+    rc, recs, err = run(capsys, "glf", str(p))
+    assert rc == 1 and recs == [] and "Traceback" not in err
+    assert f"{p}: offset 0: damaged GLF archive: Bad CRC-32 for file 's.dat'" in err
+
+
+@pytest.mark.parametrize("block", [1 << 20, 777])
+def test_keller_capture_with_junk_decodes_every_frame_across_scan_blocks(tmp_path, capsys, monkeypatch, block):
+    """The vectorised scanner checks a block of offsets per numpy pass: frames cut by a block
+    boundary (blocks of 777 bytes here) are found at their offsets all the same."""
+    import core.protocols.decode as decode
+    monkeypatch.setattr(decode, "KELLER_BLOCK", block)
+    rng = np.random.default_rng(7)
+    frame = encode_f73_request(1, 1) + encode_f73_response(1, 0.9284870)
+    parts, offsets, o = [], [], 0
+    for _ in range(1000):
+        junk = bytes(rng.integers(0x00, 0x30, int(rng.integers(0, 40)), dtype=np.uint8))  # no function byte
+        parts += [junk, frame]
+        offsets += [o + len(junk), o + len(junk) + 5]
+        o += len(junk) + len(frame)
+    (tmp_path / "k.bin").write_bytes(b"".join(parts))
+    rc, recs, err = run(capsys, "keller", str(tmp_path / "k.bin"))
+    assert [r["offset"] for r in recs] == offsets
+    assert [r["record"] for r in recs[:2]] == ["KellerRequest", "KellerReply"]
+    assert recs[1]["value"] == pytest.approx(0.928487, rel=1e-6)

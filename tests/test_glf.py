@@ -107,3 +107,43 @@ def test_decode_glf_refuses_status_record_and_decodes_image():
         decode_glf(encode_status_record(0.0))
     img = make_glf_image(np.arange(6, dtype=np.uint8).reshape(2, 3), np.array([-0.1, 0.0, 0.1]), 0.1)
     np.testing.assert_array_equal(decode_glf(encode_glf(img)).image, img.image)
+
+
+def _archive(tmp_path):
+    img = make_glf_image(np.full((30, 8), 9, np.uint8), np.linspace(-1, 1, 8), 0.05)
+    p = write_glf(tmp_path / "s.glf", [img, img])
+    data = p.read_bytes()
+    return p, bytearray(data), data.rfind(b"PK\x05\x06"), data.rfind(b"PK\x01\x02")
+
+
+@pytest.mark.parametrize("damage, problem", [
+    (lambda b, eocd, cd: struct.pack_into("<I", b, eocd + 16, 600), "a member offset points outside the file"),
+    (lambda b, eocd, cd: b.__setitem__(136, b[136] ^ 1), "Bad magic number for file header"),
+    (lambda b, eocd, cd: b.__setitem__(136 + 30 + 5 + 40, b[136 + 30 + 5 + 40] ^ 1), "Bad CRC-32 for file 's.dat'"),
+    (lambda b, eocd, cd: struct.pack_into("<I", b, cd + 42, 0xFFFFFFF0), "Truncated file header"),
+    (lambda b, eocd, cd: struct.pack_into("<I", b, eocd + 12, 600), "Bad offset for central directory"),
+])
+def test_bit_flipped_archive_is_a_decode_error_naming_the_damage(tmp_path, damage, problem):
+    """Each of these ended in a zipfile traceback (BadZipFile, 'negative seek value')."""
+    p, b, eocd, cd = _archive(tmp_path)
+    damage(b, eocd, cd)
+    p.write_bytes(bytes(b))
+    with pytest.raises(DecodeError, match=f"s.glf: .*{problem}"):
+        read_glf(p)
+
+
+def test_member_over_the_read_limit_is_refused_before_inflating(tmp_path):
+    from core.protocols.glf import read_glf_members
+    p, *_ = _archive(tmp_path)
+    with pytest.raises(DecodeError, match=r"s.glf: member 's.dat' is 322 bytes, over the read limit of 200"):
+        read_glf_members(p, limit=200)
+    assert len(read_glf_members(p, limit=400)[2]) == 322
+
+
+def test_image_over_16_mib_is_refused_before_decompressing():
+    """A header claiming 70000 ranges x 70000 beams (4.9 GB) is refused, not allocated."""
+    rec = bytearray(encode_glf_record(_images(1, 10, 8)[0]))
+    struct.pack_into("<II", rec, 27, 0, 70000)      # range_start, range_end
+    struct.pack_into("<II", rec, 37, 0, 70000)      # bearing_start, bearing_end
+    with pytest.raises(DecodeError, match="image of 70000 ranges x 70000 beams exceeds 16777216 bytes"):
+        decode_glf_record(bytes(rec))

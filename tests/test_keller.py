@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import struct
 
+import numpy as np
 import pytest
 
 from core.protocols import DecodeError
@@ -142,3 +143,34 @@ def test_encoders_reject_out_of_range_values():
         encode_f73_response(1, float("inf"))
     with pytest.raises(ValueError, match="does not fit int32"):
         encode_f74_response(1, 2**31)
+
+
+def _crc_bitwise(data: bytes) -> int:
+    """CRC-16/MODBUS bit by bit, as the Keller manual states it (the reference for the table)."""
+    crc = 0xFFFF
+    for byte in data:
+        crc ^= byte
+        for _ in range(8):
+            crc = (crc >> 1) ^ 0xA001 if crc & 1 else crc >> 1
+    return crc
+
+
+def test_table_crc_equals_the_bitwise_definition():
+    rng = np.random.default_rng(11)
+    for n in (0, 1, 2, 7, 8, 100):
+        for _ in range(50):
+            b = rng.bytes(n)
+            assert crc16_modbus(b) == _crc_bitwise(b)
+
+
+@pytest.mark.parametrize("length", [4, 5, 9, 10])
+def test_crc_valid_at_every_offset_equals_checking_each_frame(length):
+    from core.protocols.keller import crc_valid_at
+    rng = np.random.default_rng(length)
+    frames = [encode_f48_request(3), encode_f73_request(1, 1), encode_f73_response(1, 0.5),
+              encode_f48_response(1), encode_exception(1, 0x49, 32)]
+    data = b"".join(rng.bytes(int(rng.integers(0, 20))) + frames[int(rng.integers(0, 5))] for _ in range(200))
+    want = [o + length <= len(data) and _crc_bitwise(data[o:o + length - 2]) == (data[o + length - 2] << 8 | data[o + length - 1])
+            for o in range(len(data))]
+    got = crc_valid_at(data, length)
+    assert got.tolist() == want and sum(want) >= 20

@@ -26,6 +26,7 @@ schema of the ``.cfg`` are written our way). H.264-compressed images are refused
 from __future__ import annotations
 
 import contextlib
+import errno
 import io
 import math
 import struct
@@ -315,6 +316,14 @@ _ZIP_ERRORS = (zipfile.BadZipFile, zipfile.LargeZipFile, EOFError, OSError, Valu
                RuntimeError, zlib.error, struct.error, UnicodeDecodeError)
 
 
+def _zip_problem(e: BaseException) -> str:
+    """What zipfile's complaint means: a bad seek (EINVAL, "negative seek value") is an
+    offset in the directory pointing outside the file."""
+    if (isinstance(e, OSError) and e.errno == errno.EINVAL) or "negative seek" in str(e):
+        return f"a member offset points outside the file ({e})"
+    return str(e) or type(e).__name__
+
+
 def _read_member(zf: zipfile.ZipFile, info: zipfile.ZipInfo, limit: int, where: str) -> bytes:
     """The member inflated, at most ``limit`` bytes whatever its header claims."""
     if info.file_size > limit:
@@ -350,10 +359,8 @@ def read_glf_members(path: str | Path | BinaryIO, limit: int = MAX_MEMBER_BYTES)
     with opened as fh:
         try:
             zf = zipfile.ZipFile(fh)
-        except zipfile.BadZipFile:
-            raise DecodeError(f"{where}: not a GLF file (not a ZIP archive)", 0) from None
         except _ZIP_ERRORS as e:
-            raise DecodeError(f"{where}: not a GLF file (damaged ZIP directory: {e or type(e).__name__})", 0) from None
+            raise DecodeError(f"{where}: not a GLF file (not a readable ZIP archive: {_zip_problem(e)})", 0) from None
         with zf:
             infos = zf.infolist()
             dats = [i for i in infos if i.filename.lower().endswith(".dat")]
@@ -367,7 +374,7 @@ def read_glf_members(path: str | Path | BinaryIO, limit: int = MAX_MEMBER_BYTES)
             except DecodeError:
                 raise
             except _ZIP_ERRORS as e:
-                raise DecodeError(f"{where}: damaged GLF archive: {e or type(e).__name__}", None) from None
+                raise DecodeError(f"{where}: damaged GLF archive: {_zip_problem(e)}", None) from None
     return cfg, (cfgs[0].filename if cfgs else ""), dat, dats[0].filename
 
 
