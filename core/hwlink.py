@@ -15,6 +15,11 @@ its own reader thread, plus the MAVLink autopilot that carries thrust, arming an
 * ``armed`` is the autopilot's heartbeat (sysid/compid of the target only).
 * ``health()`` -> {"dvl", "gyro", "depth", "sonar", "attitude", "thrusters"} for the
   configured devices (depth from the autopilot's SCALED_PRESSURE2 when there is no [depth]).
+* ``report(status)`` (optional in :class:`core.link.Link`; the engine calls it each tick) ->
+  the wall state for a ground station on the autopilot link: DISTANCE_SENSOR,
+  NAMED_VALUE_FLOAT and STATUSTEXT (:meth:`core.drivers.mavlink.MavlinkAutopilot.report`).
+* The autopilot's GCS heartbeat stops when ``send_tau`` has not come for the link file's
+  ``loop_timeout_s`` (a hung core), so the vehicle's own GCS failsafe fires.
 """
 from __future__ import annotations
 
@@ -26,7 +31,7 @@ import numpy as np
 from core.drivers import LinkError
 from core.drivers.mavlink import ManualScaling, MavlinkAutopilot, load_signing_key
 from core.linkfile import LinkFile, load_linkfile
-from core.messages import DepthSample, LinkHealth, Sample
+from core.messages import DepthSample, LinkHealth, Sample, WallStatus
 
 
 class HardwareLink:
@@ -51,7 +56,7 @@ class HardwareLink:
                 target_component=ap.target_component,
                 scaling=ManualScaling(ap.X_full, ap.Y_full, ap.Z_full, ap.N_full),
                 signing_key=key, manual_hz=ap.manual_hz, ack_timeout_s=ap.ack_timeout_s,
-                rho=ap.rho, p_atm_bar=ap.p_atm_bar)
+                loop_timeout_s=ap.loop_timeout_s, rho=ap.rho, p_atm_bar=ap.p_atm_bar)
             if lf.dvl is not None:
                 from core.drivers.dvl import DvlDriver
                 c = lf.dvl
@@ -126,6 +131,13 @@ class HardwareLink:
     @property
     def armed(self) -> bool:
         return self.autopilot.armed
+
+    def report(self, status: WallStatus) -> None:
+        """The engine's wall state to the autopilot link, for a ground station (never raises);
+        DISTANCE_SENSOR's range is the sonar's (0.1 m to ``range_m``)."""
+        sonar = self.linkfile.sonar
+        max_m = sonar.range_m if sonar is not None and sonar.kind == "oculus" else 50.0
+        self.autopilot.report(status, min_distance_m=0.1, max_distance_m=max_m)
 
     def health(self) -> dict[str, LinkHealth]:
         now = time.monotonic()

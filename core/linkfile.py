@@ -9,7 +9,8 @@ polled and reports no health)::
     [sonar]      kind = "oculus" | "glf"; oculus: host, port, range_m, rate (Hz: 2, 5, 10, 15, 40),
                  latency_s, gain_pct, master_mode; glf: path, loop; both: stale_s
     [autopilot]  url (udpin:HOST:PORT, tcp:HOST:PORT or a serial device path), baud, sysid, compid, target_system, target_component, X_full, Y_full, Z_full,
-                 N_full, signing_key_file, manual_hz, ack_timeout_s, rho, p_atm_bar, mode
+                 N_full, signing_key_file, manual_hz, ack_timeout_s, loop_timeout_s, rho, p_atm_bar,
+                 mode
                  (set by DO_SET_MODE before arming unless already; "" = leave it)
 
 Angles at this edge are degrees (``_deg``), everything else SI. Relative paths
@@ -47,6 +48,9 @@ FULL_SCALE_MAX = 10000.0
 MANUAL_HZ_BOUNDS = (10.0, 100.0)
 #: Longest wait for a COMMAND_ACK, s.
 ACK_TIMEOUT_MAX_S = 30.0
+#: Longest control-loop silence before the GCS heartbeat stops, s (below ArduSub's
+#: FS_GCS_TIMEOUT, 5 s by default, so its failsafe still fires on time).
+LOOP_TIMEOUT_MAX_S = 5.0
 #: pymavlink connection-string schemes that take HOST:PORT.
 NET_SCHEMES = ("udpin", "udpout", "udp", "tcp", "tcpin")
 
@@ -181,6 +185,7 @@ class AutopilotConfig:
     rho: float = 998.0
     p_atm_bar: float = 1.01325
     mode: str = "MANUAL"
+    loop_timeout_s: float = 1.0
 
     def check(self) -> None:
         _url(self.url)
@@ -192,6 +197,8 @@ class AutopilotConfig:
                     unit="N m" if k == "N_full" else "N")
         bounded("manual_hz", self.manual_hz, *MANUAL_HZ_BOUNDS, unit="Hz")
         bounded("ack_timeout_s", self.ack_timeout_s, 0.0, ACK_TIMEOUT_MAX_S, lo_open=True, unit="s")
+        # the control loop counts as dead (GCS heartbeat stops) after this long without a command
+        bounded("loop_timeout_s", self.loop_timeout_s, 0.0, LOOP_TIMEOUT_MAX_S, lo_open=True, unit="s")
         _water(self.rho, self.p_atm_bar)
         _baud(self.baud)
 

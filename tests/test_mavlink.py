@@ -121,11 +121,15 @@ def test_arm_with_ack_then_heartbeat_reports_armed(pair):
 def test_manual_control_values_mapped_and_streamed_at_10hz(pair):
     ap, veh = pair
     ap.arm()
-    ap.send_tau(np.array([20.0, -10.0, 10.0, 4.0]))
+    # the vehicle's JS_GAIN_DEFAULT is 0.5 (ArduSub's): half of X_full 40 N at full stick, so
+    # 10 N is half stick
+    ap.send_tau(np.array([10.0, -5.0, 5.0, 2.0]))
     assert wait_for(lambda: veh.manual == (500, -500, 375, 500), 1.0)
-    np.testing.assert_allclose(veh.tau(), [20.0, -10.0, 10.0, 4.0])
+    np.testing.assert_allclose(veh.tau(), [10.0, -5.0, 5.0, 2.0])
     # repeated at 10 Hz (neutral once the command is older than 1 s): 15 intervals, timed on
-    # the vehicle's arrival stamps
+    # the vehicle's arrival stamps; the loop's silence limit (1 s: then MANUAL_CONTROL stops)
+    # raised so that the repeat runs on its own
+    ap.loop_timeout_s = 5.0
     n0 = veh.manual_count
     assert wait_for(lambda: veh.manual_count >= n0 + 16, 4.0)
     stamps = list(veh.manual_t)[-16:]
@@ -180,7 +184,7 @@ KEY = bytes(range(1, 33))
 def test_signed_link_arms_and_commands(pair):
     ap, veh = pair
     ap.arm()
-    ap.send_tau(np.array([10.0, 0.0, 0.0, 0.0]))
+    ap.send_tau(np.array([5.0, 0.0, 0.0, 0.0]))
     assert wait_for(lambda: veh.manual[0] == 250, 1.0)
     assert veh.conn.mav.signing.goodsig_count > 0 and ap._conn.mav.signing.goodsig_count > 0
 
@@ -267,28 +271,63 @@ def test_pilot_input_timeout_disarms():
         veh.close()
 
 
-def test_gcs_heartbeat_loss_disarms(clocked_pair):
-    """Heartbeat stops, MANUAL_CONTROL continues: disarm at FS_GCS_TIMEOUT (1.5 s here),
-    timed from the last GCS heartbeat the vehicle received, on the clock both ends use."""
+def test_heartbeat_alone_keeps_the_vehicle_armed_as_on_ardusub(clocked_pair):
+    """ArduSub counts MANUAL_CONTROL from its GCS as GCS traffic: with the heartbeat stopped
+    but MANUAL_CONTROL flowing, FS_GCS_TIMEOUT (1.5 s here) does not fire."""
     ap, veh, clock = clocked_pair
     veh.gcs_timeout_s = 1.5
     ap.arm()
     ap.send_tau(np.array([5.0, 0, 0, 0]))
-    assert wait_for(lambda: veh.gcs_seen and veh.manual[0] > 0, 1.5)
-    ap.heartbeat_period = 1e9  # stop only the heartbeat (none is due: the clock stands still)
+    assert wait_for(lambda: veh.manual[0] > 0, 1.5)
+    ap.heartbeat_period = 1e9  # stop only the heartbeat
     t_last = veh.last_gcs_hb_t
-    t = t_last
-    while veh.armed and t < t_last + 4.0:
-        t = round(t + 0.05, 6)
-        ap.send_tau(np.array([5.0, 0, 0, 0]))  # MANUAL_CONTROL keeps flowing
+    for k in range(1, 61):  # 3 s of commands, 50 ms apart
+        n = veh.manual_count
+        ap.send_tau(np.array([5.0, 0, 0, 0]))
+        assert wait_for(lambda: veh.manual_count > n, 1.0)
+        judged_at(veh, clock, t_last + 0.05 * k)
+        assert veh.armed, f"disarmed {0.05 * k:.2f} s after the last heartbeat"
+    assert veh.failsafe == ""
+
+
+def test_hung_control_loop_stops_heartbeat_and_vehicle_gcs_failsafe_disarms(clocked_pair):
+    """The core's loop stops calling send_tau: after loop_timeout_s (1 s) the driver sends
+    neutral (3 frames) and then no HEARTBEAT and no MANUAL_CONTROL, so the vehicle's GCS
+    failsafe (FS_GCS_TIMEOUT 1.5 s here) disarms it; all judged on one hand-moved clock."""
+    ap, veh, clock = clocked_pair
+    veh.gcs_timeout_s = 1.5
+    ap.arm()
+    ap.send_tau(np.array([5.0, 0, 0, 0]))
+    assert wait_for(lambda: veh.manual[0] > 0, 1.5)
+    t_cmd = clock()  # the loop's last command
+    t = t_cmd
+    while t < t_cmd + 0.85:  # the loop is late but alive: the commands go on
+        t = clock.advance(0.1)
+        assert wait_for(lambda: ap._last_manual_sent >= t, 1.0)
+    assert ap.loop_alive() and veh.manual[0] > 0
+    assert veh.armed
+    clock.set(t_cmd + 1.05)  # past loop_timeout_s: neutral, then silence
+    assert wait_for(lambda: veh.manual == (0, 0, 500, 0), 1.0)
+    assert not ap.loop_alive()
+    for _ in range(10):
+        clock.advance(0.1)
+        assert wait_for(lambda: ap._last_manual_sent >= clock() or ap._neutral_after_loss >= 3, 1.0)
+    n_manual, n_hb = veh.manual_count, ap.heartbeats_sent
+    assert ap._neutral_after_loss == 3
+    t_quiet = max(veh.last_gcs_hb_t, veh.last_manual_t)
+    t = clock()
+    while veh.armed and t < t_quiet + 4.0:
+        t = clock.advance(0.05)
         judged_at(veh, clock, t)
-        assert veh.armed == (t - t_last <= 1.5), (t - t_last, veh.armed)
-    assert veh.last_gcs_hb_t == t_last  # no heartbeat after the stop
+        assert veh.armed == (t - t_quiet <= 1.5), (t - t_quiet, veh.armed)
+    assert not veh.armed and veh.failsafe == "gcs heartbeat"
+    assert veh.manual_count == n_manual and ap.heartbeats_sent == n_hb  # silent since
     t_disarm = next(t for t, e in veh.events if "GCS heartbeat" in e)
-    assert 1.45 <= t_disarm - t_last <= 1.8 and t_disarm - t_last == pytest.approx(1.55)
-    assert veh.failsafe == "gcs heartbeat"
-    judged_at(veh, clock, t_disarm + 1.0)  # the vehicle's next heartbeat reports it
-    assert wait_for(lambda: not ap.armed, 1.5)
+    assert 1.5 < t_disarm - t_quiet <= 1.55
+    assert "control loop silent" in ap.health()["thrusters"].detail
+    ap.send_tau(np.zeros(4))  # the loop comes back: heartbeat again
+    clock.advance(1.0)
+    assert wait_for(lambda: ap.heartbeats_sent > n_hb, 1.0)
 
 
 def test_vehicle_lost_while_armed_reads_disarmed_and_sends_neutral(clocked_pair):
@@ -296,17 +335,17 @@ def test_vehicle_lost_while_armed_reads_disarmed_and_sends_neutral(clocked_pair)
     ap.hb.stale_s = 1.0  # heartbeat_timeout_s (3 s default) shortened for the test
     ap.arm()
     assert wait_for(lambda: any(getattr(s, "armed", False) for s in ap.drain()), 2.0)  # its last heartbeat
-    ap.send_tau(np.array([20.0, 0.0, 0.0, 0.0]))
+    ap.send_tau(np.array([10.0, 0.0, 0.0, 0.0]))
     assert ap.last_manual == (500, 0, 500, 0)
     veh.close()  # the autopilot goes silent (tether cut, reboot)
     t_hb = ap.hb.last_t
     clock.set(t_hb + 0.9)
     assert ap.armed
-    ap.send_tau(np.array([20.0, 0.0, 0.0, 0.0]))
+    ap.send_tau(np.array([10.0, 0.0, 0.0, 0.0]))
     assert ap.last_manual == (500, 0, 500, 0)
     clock.set(t_hb + 1.4)
     assert not ap.armed and ap.hb.last_t == t_hb
-    ap.send_tau(np.array([20.0, 0.0, 0.0, 0.0]))
+    ap.send_tau(np.array([10.0, 0.0, 0.0, 0.0]))
     assert ap.last_manual == (0, 0, 500, 0)
     h = ap.health()["thrusters"]
     assert h.stale and not h.connected and h.age_s == pytest.approx(1.4)
@@ -317,7 +356,8 @@ def test_signed_link_through_link_file_and_virtual_vehicle(tmp_path):
     from sim.virtual import VirtualVehicle
     key = tmp_path / "mav.key"
     key.write_bytes(KEY)
-    veh = VirtualVehicle("paper-calm", tmp_path / "dev", signing_key=KEY, signing_key_file=str(key))
+    veh = VirtualVehicle("paper-calm", tmp_path / "dev", signing_key=KEY, signing_key_file=str(key),
+                         gcs_port=None)
     veh.start()
     hw = HardwareLink(veh.write_linkfile(tmp_path / "link.toml"))
     try:
@@ -325,7 +365,7 @@ def test_signed_link_through_link_file_and_virtual_vehicle(tmp_path):
         assert wait_for(lambda: hw.autopilot.vehicle_seen, 3.0)
         hw.arm()
         assert hw.armed and veh.mav.armed
-        hw.send_tau(np.array([0.0, 10.0, 0.0, 0.0]))
+        hw.send_tau(np.array([0.0, 5.0, 0.0, 0.0]))  # Y_full 20 N at JS_GAIN_DEFAULT 0.5: half stick
         assert wait_for(lambda: veh.mav.manual[1] == 500, 1.0)
         assert veh.mav.conn.mav.signing.goodsig_count > 0
         hw.disarm()
@@ -337,11 +377,14 @@ def test_signed_link_through_link_file_and_virtual_vehicle(tmp_path):
 
 def test_failsafe_and_gain_parameters_read_at_connect_and_shown(pair):
     ap, veh = pair
-    assert wait_for(lambda: len(ap.params) == 6, 3.0), ap.params
+    # seven parameters, the GCS id under the 4.5 name (the vehicle has no MAV_GCS_SYSID)
+    assert wait_for(lambda: len(ap.params) == 7, 3.0), ap.params
     assert ap.params["FS_PILOT_TIMEOUT"] == 3.0 and ap.params["FS_GCS_TIMEOUT"] == 5.0
     assert ap.params["FS_GCS_ENABLE"] == 2.0 and ap.params["SYSID_MYGCS"] == 255.0
+    assert "MAV_GCS_SYSID" not in ap.params and ap.gcs_sysid_param() == ("SYSID_MYGCS", 255.0)
+    assert ap.gain == 0.5 and ap.effective_scaling == ManualScaling(20.0, 10.0, 20.0, 4.0)
     d = ap.health()["thrusters"].detail
-    assert d.startswith("disarmed MANUAL; ") and "FS_PILOT_TIMEOUT 3 s" in d and "JS_GAIN_DEFAULT 1" in d
+    assert d.startswith("disarmed MANUAL; ") and "FS_PILOT_TIMEOUT 3 s" in d and "JS_GAIN_DEFAULT 0.5" in d
 
 
 def test_hardware_link_sets_manual_mode_before_arming(tmp_path):
@@ -405,3 +448,66 @@ def test_heartbeat_from_another_component_or_system_does_not_set_armed():
         vehicle.close()
         for c in cams:
             c.close()
+
+
+def test_refused_mode_error_carries_the_vehicles_statustext_and_it_becomes_a_sample(pair):
+    from core.messages import AutopilotText
+    ap, veh = pair
+    with pytest.raises(LinkError, match=r"set mode STABILIZE refused by sysid 1 \(COMMAND_ACK result "
+                                        r"MAV_RESULT_FAILED: Flight mode change failed: STABILIZE not modelled\)"):
+        ap.set_mode("STABILIZE")
+    got = []
+    assert wait_for(lambda: got.extend(ap.drain()) or any(isinstance(s, AutopilotText) for s in got), 1.0)
+    text = next(s for s in got if isinstance(s, AutopilotText))
+    assert text.level == "warning" and "STABILIZE" in text.text
+
+
+def test_driver_asks_for_depth_and_attitude_at_10hz_and_the_vehicle_honours_it(pair):
+    ap, veh = pair
+    ep = veh.endpoints[0]
+    assert wait_for(lambda: len(ap.rates_acked) == 2, 3.0)
+    assert ep.intervals["SCALED_PRESSURE2"] == pytest.approx(0.1) and ep.intervals["ATTITUDE"] == pytest.approx(0.1)
+    stamps = []
+    while len(stamps) < 11:  # arrival stamps of 10 intervals at the controller
+        n = ap.press.count
+        assert wait_for(lambda: ap.press.count > n, 2.0)
+        stamps.append(ap.press.last_t)
+    rate = 10 / (stamps[-1] - stamps[0])
+    assert 8.5 <= rate <= 11.5, rate
+
+
+def test_report_sends_distance_sensor_named_values_and_mode_statustext(pair):
+    from core.messages import WallStatus
+    ap, veh = pair
+    port = free_udp_port()
+    gcs = mavlink2_connection(f"udpin:127.0.0.1:{port}", source_system=255, source_component=230)
+    tap = mavlink2_connection(f"udpout:127.0.0.1:{port}", source_system=255, source_component=190)
+    ap._conn = tap  # what the driver sends goes to this ground station's socket
+    try:
+        st = WallStatus(t=1.0, mode="SERVOING", reason="wall fix accepted", x=2.34, x_var=0.0004,
+                        quality=0.8, e_x=0.345, e_psi=-0.1, e_z=0.02,
+                        alerts=((0.5, "alarm", "FAILSAFE: gyro stale"), (0.6, "info", "x")))
+        ap.report(st, max_distance_m=8.0)
+        got: dict[str, list] = {}
+
+        def take(done):
+            while not done():
+                m = gcs.recv_match(blocking=True, timeout=2)
+                assert m is not None, sorted(got)
+                got.setdefault(m.get_type(), []).append(m)
+
+        take(lambda: len(got.get("NAMED_VALUE_FLOAT", [])) == 5)  # sent last
+        ds = got["DISTANCE_SENSOR"][0]
+        assert (ds.current_distance, ds.max_distance, ds.covariance, ds.signal_quality) == (234, 800, 4, 80)
+        assert ds.orientation == mavlink.MAV_SENSOR_ROTATION_NONE
+        vals = {m.name: m.value for m in got["NAMED_VALUE_FLOAT"]}
+        assert vals["SS_E_X"] == pytest.approx(0.345) and vals["SS_MODE"] == 2.0
+        ap.report(st)  # same mode, same alerts, within 1/report_hz: nothing new
+        ap.report(WallStatus(t=1.1, mode="LOST WALL", reason="no fix for 3 s"))
+        take(lambda: len(got.get("STATUSTEXT", [])) == 3)
+        assert [m.text for m in got["STATUSTEXT"]] == [
+            "SS SERVOING: wall fix accepted", "SS ALARM FAILSAFE: gyro stale", "SS LOST WALL: no fix for 3 s"]
+        assert len(got["DISTANCE_SENSOR"]) == 1  # the rate limit held
+    finally:
+        gcs.close()
+        tap.close()

@@ -1,27 +1,47 @@
 """The autopilot (ArduSub-compatible) over MAVLink 2, controller side (docs/PROTOCOLS.md §5).
 
-The controller is a ground station: sysid 255 (ArduSub's ``SYSID_MYGCS``), compid 190. It
-sends HEARTBEAT at 1 Hz (``MAV_TYPE_GCS``, ``MAV_AUTOPILOT_INVALID``), MANUAL_CONTROL at
+The controller is a ground station: sysid 255 (the vehicle's GCS id parameter, ``SYSID_MYGCS``
+on ArduSub 4.5, ``MAV_GCS_SYSID`` on later firmware; both are read), compid 190. It sends
+HEARTBEAT at 1 Hz (``MAV_TYPE_GCS``, ``MAV_AUTOPILOT_INVALID``), MANUAL_CONTROL at
 ``manual_hz`` (>= 10 Hz) and COMMAND_LONG ``MAV_CMD_COMPONENT_ARM_DISARM`` to arm and disarm,
-checking the COMMAND_ACK. It reads the vehicle's HEARTBEAT (armed =
-``base_mode & MAV_MODE_FLAG_SAFETY_ARMED``; only from sysid
-``target_system``, compid ``target_component``), ATTITUDE and SCALED_PRESSURE2.
+checking the COMMAND_ACK (a refusal's STATUSTEXT reason goes into the error). It asks for
+ATTITUDE and SCALED_PRESSURE2 at :data:`MESSAGE_RATES_HZ` with ``MAV_CMD_SET_MESSAGE_INTERVAL``
+(ArduSub streams the depth at 2 Hz otherwise). It reads the vehicle's HEARTBEAT (armed =
+``base_mode & MAV_MODE_FLAG_SAFETY_ARMED``; only from sysid ``target_system``, compid
+``target_component``), ATTITUDE, SCALED_PRESSURE2 and STATUSTEXT (passed on as
+:class:`core.messages.AutopilotText`, for the operator's alerts).
 
 Thrust scaling (documented, configurable per axis): with full-scale forces
-``X_full, Y_full, Z_full`` (N) and ``N_full`` (N m), the generalised force
-``tau = (X, Y, Z, N)`` in the body frame (x fwd, y stbd, z down; N clockwise positive) maps to
+``X_full, Y_full, Z_full`` (N) and ``N_full`` (N m), the force the vehicle produces at full
+stick *at pilot gain 1*, and the vehicle's joystick gain ``g`` (``JS_GAIN_DEFAULT``, read at
+connect; ArduSub's default 0.5) and throttle gain ``g_z`` (``JS_THR_GAIN``, default 1), the
+generalised force ``tau = (X, Y, Z, N)`` in the body frame (x fwd, y stbd, z down; N clockwise
+positive) maps to
 
-    x = 1000 * X / X_full          (surge, forward positive)
-    y = 1000 * Y / Y_full          (sway, starboard positive)
-    z =  500 - 500 * Z / Z_full    (heave: 500 neutral, 1000 full up, 0 full down;
-                                    body Z is positive *down*, so a downward force lowers z)
-    r = 1000 * N / N_full          (yaw, clockwise positive)
+    x = 1000 * X / (g X_full)            (surge, forward positive)
+    y = 1000 * Y / (g Y_full)            (sway, starboard positive)
+    z =  500 - 500 * Z / (g g_z Z_full)  (heave: 500 neutral, 1000 full up, 0 full down;
+                                          body Z is positive *down*, so a downward force lowers z)
+    r = 1000 * N / (g N_full)            (yaw, clockwise positive)
 
-each rounded and clamped to [-1000, 1000] (z to [0, 1000]). ``X_full`` is the force the
-vehicle actually produces at x = 1000: on ArduSub it depends on the pilot gain (JS_GAIN
-default 0.5) and must be calibrated on the vehicle. Disarmed, before the vehicle's first
-heartbeat, after its heartbeat is lost, or when no command has come for ``command_timeout_s``,
-the driver sends neutral (0, 0, 500, 0).
+each rounded and clamped to [-1000, 1000] (z to [0, 1000]): ArduSub multiplies the sticks by
+the gain (``Sub::transform_manual_control_to_rc_override``), so at gain 0.5 the most the core
+can command is half the full-scale force. Until the gain is read it is taken as 1 (commands
+too weak, never too strong). The gain a pilot changes with joystick buttons is not reported
+over MAVLink: leave the buttons alone while the core drives.
+
+Disarmed, before the vehicle's first heartbeat, after its heartbeat is lost, or when no command
+has come for ``command_timeout_s``, the driver sends neutral (0, 0, 500, 0).
+
+Liveness: the GCS heartbeat goes out only while the control loop is alive, i.e. ``send_tau``
+was called within ``loop_timeout_s`` (before the first call: only while disarmed). When the
+loop stops, the driver sends neutral ``NEUTRAL_ON_LOOP_LOSS`` times and then goes silent -- no
+HEARTBEAT and no MANUAL_CONTROL, since ArduSub counts MANUAL_CONTROL as GCS traffic -- so the
+vehicle's own GCS failsafe (FS_GCS_ENABLE, FS_GCS_TIMEOUT) fires.
+
+Wall state for a ground station (:meth:`MavlinkAutopilot.report`): DISTANCE_SENSOR (forward,
+the fix's distance, covariance and signal quality) and NAMED_VALUE_FLOAT (:data:`NAMED_VALUES`)
+at ``report_hz``, STATUSTEXT on every mode change and alarm.
 """
 from __future__ import annotations
 
@@ -40,7 +60,8 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from core.drivers import HealthTracker, LinkError
-from core.messages import AttitudeSample, AutopilotState, DepthSample, LinkHealth
+from core.messages import (AttitudeSample, AutopilotState, AutopilotText, DepthSample, LinkHealth,
+                           WallStatus)
 from core.validate import bounded, positive
 
 #: The dialect both ends speak: ArduPilot's, MAVLink 2 framing (docs/PROTOCOLS.md §5.1).
@@ -50,8 +71,23 @@ GCS_COMPID = 190
 G = 9.81
 #: Failsafe and pilot-gain parameters read at connect and shown in the thrusters' health
 #: (docs/PROTOCOLS.md §5.3: check them before trusting the vehicle's reaction to a lost link).
-CONNECT_PARAMS = ("FS_GCS_ENABLE", "FS_GCS_TIMEOUT", "FS_PILOT_INPUT", "FS_PILOT_TIMEOUT",
-                  "JS_GAIN_DEFAULT", "SYSID_MYGCS")
+#: Each entry is one parameter under the names firmware versions give it (the first that
+#: answers is kept): the GCS id is ``SYSID_MYGCS`` up to ArduSub 4.5, ``MAV_GCS_SYSID`` after.
+CONNECT_PARAMS = (("FS_GCS_ENABLE",), ("FS_GCS_TIMEOUT",), ("FS_PILOT_INPUT",), ("FS_PILOT_TIMEOUT",),
+                  ("JS_GAIN_DEFAULT",), ("JS_THR_GAIN",), ("SYSID_MYGCS", "MAV_GCS_SYSID"))
+#: Message rates asked of the vehicle with MAV_CMD_SET_MESSAGE_INTERVAL, Hz (ArduSub's
+#: defaults: ATTITUDE ~10 Hz, SCALED_PRESSURE2 2 Hz).
+MESSAGE_RATES_HZ = {mavlink.MAVLINK_MSG_ID_ATTITUDE: 10.0, mavlink.MAVLINK_MSG_ID_SCALED_PRESSURE2: 10.0}
+#: Neutral MANUAL_CONTROL frames sent after the control loop stops, before going silent.
+NEUTRAL_ON_LOOP_LOSS = 3
+#: NAMED_VALUE_FLOAT names (<= 10 characters) sent by :meth:`MavlinkAutopilot.report`, SI units:
+#: the fix's distance (m), the errors e_x (m), e_psi (rad), e_z (m) and the mode's code.
+NAMED_VALUES = ("SS_X", "SS_E_X", "SS_E_PSI", "SS_E_Z", "SS_MODE")
+#: SS_MODE codes (engine mode names; anything else is 99).
+MODE_CODES = {"DISARMED": 0, "SEARCHING": 1, "SERVOING": 2, "LOST WALL": 3, "FAILSAFE": 4}
+#: STATUSTEXT severities that become operator alarms / warnings (the rest: info).
+_ALARM_SEVERITY = 3      # MAV_SEVERITY_EMERGENCY .. MAV_SEVERITY_ERROR
+_WARNING_SEVERITY = 4    # MAV_SEVERITY_WARNING
 #: ArduSub flight modes, custom_mode -> name, from the dialect's SUB_MODE enum
 #: (``SUB_MODE_MANUAL`` = 19 -> "MANUAL").
 ARDUSUB_MODES = {code: e.name.removeprefix("SUB_MODE_") for code, e in mavlink.enums["SUB_MODE"].items()
@@ -128,6 +164,12 @@ class ManualScaling:
         return (c(1000.0 * X / self.X_full, -1000, 1000), c(1000.0 * Y / self.Y_full, -1000, 1000),
                 c(500.0 - 500.0 * Z / self.Z_full, 0, 1000), c(1000.0 * N / self.N_full, -1000, 1000))
 
+    def with_gain(self, gain: float, thr_gain: float = 1.0) -> "ManualScaling":
+        """The full scale at joystick gain ``gain`` (JS_GAIN) and throttle gain ``thr_gain``
+        (JS_THR_GAIN): what the vehicle gives at full stick once ArduSub applies them."""
+        return ManualScaling(self.X_full * gain, self.Y_full * gain, self.Z_full * gain * thr_gain,
+                             self.N_full * gain)
+
     def to_tau(self, x: int, y: int, z: int, r: int) -> np.ndarray:
         """Inverse map, MANUAL_CONTROL -> tau (X, Y, Z, N), shape (4,); used by the vehicle."""
         return np.array([self.X_full * x / 1000.0, self.Y_full * y / 1000.0,
@@ -150,7 +192,8 @@ class MavlinkAutopilot:
     target_system, target_component : int
         The vehicle (1, 1 for ArduSub). Heartbeats from anything else are ignored.
     scaling : ManualScaling
-        Force <-> MANUAL_CONTROL full scale per axis.
+        Force <-> MANUAL_CONTROL full scale per axis at joystick gain 1 (the vehicle's
+        JS_GAIN_DEFAULT and JS_THR_GAIN are applied on top, module docstring).
     signing_key : bytes or None
         32-byte MAVLink 2 signing key: outgoing frames are signed, unsigned or badly signed
         incoming frames are rejected.
@@ -163,12 +206,18 @@ class MavlinkAutopilot:
         heartbeat, s.
     command_timeout_s : float
         Neutral is sent when ``send_tau`` has not been called for this long, s.
+    loop_timeout_s : float
+        The control loop counts as dead when ``send_tau`` has not been called for this long, s:
+        the GCS heartbeat and MANUAL_CONTROL stop (after :data:`NEUTRAL_ON_LOOP_LOSS` neutral
+        frames) so the vehicle's GCS failsafe fires.
+    report_hz : float
+        Rate of DISTANCE_SENSOR and NAMED_VALUE_FLOAT from :meth:`report`, Hz.
     rho, p_atm_bar : float
         Water density, kg/m^3, and surface pressure, bar, for SCALED_PRESSURE2 -> depth.
     clock : callable
-        Monotonic time, s: arrival stamps, heartbeat and command ages, and the send cadence
-        are on this clock (tests pass a hand-moved one). The wait for a COMMAND_ACK is real
-        time.
+        Monotonic time, s: arrival stamps, heartbeat, command and loop ages, and the send
+        cadence are on this clock (tests pass a hand-moved one). The wait for a COMMAND_ACK is
+        real time.
     """
 
     def __init__(self, url: str, *, baud: int = 115200, sysid: int = GCS_SYSID, compid: int = GCS_COMPID,
@@ -176,13 +225,17 @@ class MavlinkAutopilot:
                  scaling: ManualScaling | None = None, signing_key: bytes | None = None,
                  manual_hz: float = 10.0, heartbeat_hz: float = 1.0, ack_timeout_s: float = 1.5,
                  heartbeat_timeout_s: float = 3.0, command_timeout_s: float = 1.0,
+                 loop_timeout_s: float = 1.0, report_hz: float = 5.0,
                  rho: float = 1000.0, p_atm_bar: float = 1.01325,
                  clock: Callable[[], float] = time.monotonic) -> None:
         bounded("manual_hz", manual_hz, 10.0, math.inf, unit="Hz")  # ArduSub pilot input >= 10 Hz
+        positive("loop_timeout_s", loop_timeout_s, "s")
+        positive("report_hz", report_hz, "Hz")
         if signing_key is not None and len(signing_key) != 32:
             raise ValueError(f"signing key must be 32 bytes, got {len(signing_key)}")
         self.url = url
         self.clock = clock
+        self.sysid = int(sysid)
         self.target_system = int(target_system)
         self.target_component = int(target_component)
         self.scaling = scaling or ManualScaling()
@@ -190,6 +243,8 @@ class MavlinkAutopilot:
         self.heartbeat_period = 1.0 / heartbeat_hz
         self.ack_timeout_s = float(ack_timeout_s)
         self.command_timeout_s = float(command_timeout_s)
+        self.loop_timeout_s = float(loop_timeout_s)
+        self.report_period = 1.0 / report_hz
         self.rho = float(rho)
         self.p_atm_pa = float(p_atm_bar) * 1e5
         self._conn = mavlink2_connection(url, baud=baud, source_system=sysid,
@@ -205,16 +260,28 @@ class MavlinkAutopilot:
         self._tau_t = -math.inf
         self._last_manual_sent = -math.inf
         self._last_hb_sent = -math.inf
+        self._neutral_after_loss = 0
         self.last_manual: tuple[int, int, int, int] = NEUTRAL
         self.manual_sent = 0
+        self.heartbeats_sent = 0
         self._armed = False
         self.mode = ""
         self.params: dict[str, float] = {}
         self._param_tries = 0
         self._param_sent = -math.inf
+        self.rates_acked: set[int] = set()
+        self._rate_tries = 0
+        self._rate_sent = -math.inf
+        #: STATUSTEXT from the vehicle, (arrival t, severity, text), newest last.
+        self.statustexts: deque = deque(maxlen=32)
+        self._last_report = -math.inf
+        self._reported_mode: tuple[str, str] | None = None
+        self._reported_alerts: deque = deque(maxlen=64)
+        self.reports_sent = 0
         self.hb = HealthTracker("thrusters", stale_s=heartbeat_timeout_s)
         self.att = HealthTracker("attitude", stale_s=1.0)
         self.press = HealthTracker("autopilot_depth", stale_s=1.0)
+        self._t0 = clock()
         self._stop = threading.Event()
         self._reader = threading.Thread(target=self._read_loop, name="mavlink-rx", daemon=True)
         self._writer = threading.Thread(target=self._write_loop, name="mavlink-tx", daemon=True)
@@ -233,8 +300,29 @@ class MavlinkAutopilot:
     def vehicle_seen(self) -> bool:
         return self.hb.count > 0
 
+    @property
+    def gain(self) -> float:
+        """The vehicle's joystick gain (JS_GAIN_DEFAULT; 1 until read)."""
+        g = self.params.get("JS_GAIN_DEFAULT", 1.0)
+        return g if math.isfinite(g) and g > 0 else 1.0
+
+    @property
+    def effective_scaling(self) -> ManualScaling:
+        """Full scale with the vehicle's JS_GAIN_DEFAULT and JS_THR_GAIN applied."""
+        tg = self.params.get("JS_THR_GAIN", 1.0)
+        return self.scaling.with_gain(self.gain, tg if math.isfinite(tg) and tg > 0 else 1.0)
+
+    def loop_alive(self, now: float | None = None) -> bool:
+        """``send_tau`` was called within ``loop_timeout_s`` (before the first call: disarmed)."""
+        now = self.clock() if now is None else now
+        with self._state_lock:
+            if self._tau_t == -math.inf:
+                return not self._armed
+            return now - self._tau_t <= self.loop_timeout_s
+
     def drain(self) -> list:
-        """Samples (AutopilotState, AttitudeSample, DepthSample) since the last call, oldest first."""
+        """Samples (AutopilotState, AttitudeSample, DepthSample, AutopilotText) since the last
+        call, oldest first."""
         with self._state_lock:
             out = list(self._samples)
             self._samples.clear()
@@ -248,6 +336,11 @@ class MavlinkAutopilot:
             state += f" {self.mode}"
         ptxt = self.params_text()
         detail = state + (f"; {ptxt}" if ptxt else "")
+        gcs = self.gcs_sysid_param()
+        if gcs is not None and int(gcs[1]) != self.sysid:
+            detail += f"; {gcs[0]} is {gcs[1]:g}, not this GCS ({self.sysid}): its GCS failsafe ignores us"
+        if not self.loop_alive(now):
+            detail += "; control loop silent: heartbeat stopped"
         if hb.detail and not self.vehicle_seen:
             detail = hb.detail
         hb = LinkHealth(hb.name, hb.rate_hz, hb.age_s, hb.decode_errors, hb.stale,
@@ -257,22 +350,26 @@ class MavlinkAutopilot:
 
     # ------------------------------------------------------------------ commands
     def send_tau(self, tau: np.ndarray) -> None:
-        """Command tau = (X, Y, Z, N), N and N m, shape (4,); sent now and repeated at manual_hz."""
+        """Command tau = (X, Y, Z, N), N and N m, shape (4,); sent now and repeated at manual_hz.
+
+        Each call also proves the control loop alive (``loop_timeout_s``)."""
         self.scaling.to_manual(tau)  # validate before storing: nothing half-applied
         with self._state_lock:
             self._tau = np.array(tau, dtype=float).reshape(4)
             self._tau_t = self.clock()
+            self._neutral_after_loss = 0
         try:
             self._send_manual()
         except OSError as e:  # transport down: never raise into the control loop
             self.hb.note(f"send failed: {e}")
 
     def _current_manual(self, now: float) -> tuple[int, int, int, int]:
+        scaling = self.effective_scaling
         with self._state_lock:
             live = (self._armed and self.hb.age(now) <= self.hb.stale_s
                     and now - self._tau_t <= self.command_timeout_s)
             tau = self._tau.copy()
-        return self.scaling.to_manual(tau) if live else NEUTRAL
+        return scaling.to_manual(tau) if live else NEUTRAL
 
     def _send_manual(self) -> None:
         now = self.clock()
@@ -283,30 +380,66 @@ class MavlinkAutopilot:
             self.last_manual = (x, y, z, r)
             self.manual_sent += 1
 
+    def _missing_params(self) -> list[tuple[str, ...]]:
+        return [names for names in CONNECT_PARAMS if not any(n in self.params for n in names)]
+
     def _request_params(self, now: float) -> None:
-        """PARAM_REQUEST_READ for every missing :data:`CONNECT_PARAMS` entry."""
+        """PARAM_REQUEST_READ for every missing :data:`CONNECT_PARAMS` entry (all its names)."""
         with self._send_lock:
-            for name in CONNECT_PARAMS:
-                if name not in self.params:
+            for names in self._missing_params():
+                for name in names:
                     self._conn.mav.param_request_read_send(self.target_system, self.target_component,
                                                            name.encode("ascii"), -1)
         self._param_sent = now
         self._param_tries += 1
 
+    def _request_rates(self, now: float) -> None:
+        """MAV_CMD_SET_MESSAGE_INTERVAL for each :data:`MESSAGE_RATES_HZ` entry not yet ACKed."""
+        with self._send_lock:
+            for msg_id, hz in MESSAGE_RATES_HZ.items():
+                if msg_id not in self.rates_acked:
+                    self._conn.mav.command_long_send(self.target_system, self.target_component,
+                                                     mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                                                     float(msg_id), 1e6 / hz, 0, 0, 0, 0, 0)
+        self._rate_sent = now
+        self._rate_tries += 1
+
+    def gcs_sysid_param(self) -> tuple[str, float] | None:
+        """(name, value) of the vehicle's GCS id parameter under whichever name it has."""
+        for name in CONNECT_PARAMS[-1]:
+            if name in self.params:
+                return name, self.params[name]
+        return None
+
     def params_text(self) -> str:
         """The failsafe/gain parameters read at connect, for display ("" before any)."""
         units = {"FS_GCS_TIMEOUT": " s", "FS_PILOT_TIMEOUT": " s"}
-        return ", ".join(f"{k} {self.params[k]:g}{units.get(k, '')}" for k in CONNECT_PARAMS
-                         if k in self.params)
+        return ", ".join(f"{k} {self.params[k]:g}{units.get(k, '')}" for names in CONNECT_PARAMS
+                         for k in names if k in self.params)
 
     def _send_heartbeat(self) -> None:
         with self._send_lock:
             self._conn.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
             self._last_hb_sent = self.clock()
+            self.heartbeats_sent += 1
+
+    def wait_params(self, timeout_s: float) -> bool:
+        """Ask for the missing :data:`CONNECT_PARAMS` and wait up to ``timeout_s`` (real time)
+        for the joystick gain; True when it is known."""
+        deadline = time.monotonic() + timeout_s
+        if "JS_GAIN_DEFAULT" not in self.params:
+            self._request_params(self.clock())
+        while "JS_GAIN_DEFAULT" not in self.params and time.monotonic() < deadline:
+            self._stop.wait(0.01)
+        return "JS_GAIN_DEFAULT" in self.params
 
     def arm(self) -> None:
         """Arm by COMMAND_LONG ``MAV_CMD_COMPONENT_ARM_DISARM`` (param1 = 1); raises LinkError
-        without an accepting ACK."""
+        without an accepting ACK (with the vehicle's STATUSTEXT reason when it sent one).
+
+        The joystick gain is read first (up to ``ack_timeout_s``) so that thrust is scaled
+        right from the first command."""
+        self.wait_params(self.ack_timeout_s)
         self._command_long(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, "arm", 1.0)
         with self._state_lock:
             self._armed = True  # the next heartbeat confirms or corrects it
@@ -338,10 +471,14 @@ class MavlinkAutopilot:
             self.mode = mode
 
     def _command_long(self, command: int, what: str, *params: float) -> None:
-        """Send COMMAND_LONG and wait for its COMMAND_ACK; LinkError if refused or unanswered."""
+        """Send COMMAND_LONG and wait for its COMMAND_ACK; LinkError if refused or unanswered.
+
+        A refusal's error carries the STATUSTEXT the vehicle sent since the command (ArduPilot
+        gives its reasons that way, e.g. "Arm: ..."), waiting up to 0.3 s for one."""
         p = list(params) + [0.0] * (7 - len(params))
         with self._state_lock:
             self._acks.clear()
+            texts_before = list(self.statustexts)
         with self._send_lock:
             self._conn.mav.command_long_send(self.target_system, self.target_component, command, 0, *p)
         deadline = time.monotonic() + self.ack_timeout_s
@@ -352,8 +489,10 @@ class MavlinkAutopilot:
                         if ack.result != mavlink.MAV_RESULT_ACCEPTED:
                             name = mavlink.enums["MAV_RESULT"].get(ack.result)
                             name = name.name if name is not None else str(ack.result)
+                            reason = self._reason_since(texts_before)
                             raise LinkError(f"autopilot: {what} refused by sysid {self.target_system}"
-                                            f" (COMMAND_ACK result {name})")
+                                            f" (COMMAND_ACK result {name}"
+                                            + (f": {reason})" if reason else ")"))
                         return
                 left = deadline - time.monotonic()
                 if left <= 0:
@@ -362,24 +501,101 @@ class MavlinkAutopilot:
                                     f"on {self.url}")
                 self._ack_cv.wait(left)
 
+    def _reason_since(self, before: list) -> str:
+        """STATUSTEXTs that arrived after ``before`` (called with the state lock held)."""
+        deadline = time.monotonic() + 0.3
+        while True:
+            new = [entry[2] for entry in list(self.statustexts) if entry not in before]
+            if new or time.monotonic() >= deadline:
+                return "; ".join(new)
+            self._ack_cv.wait(deadline - time.monotonic())
+
+    # ------------------------------------------------------------------ wall state out
+    def report(self, status: WallStatus, *, min_distance_m: float = 0.1,
+               max_distance_m: float = 50.0) -> None:
+        """Show the wall state in a ground station: STATUSTEXT on a mode change and on each new
+        alarm at once; DISTANCE_SENSOR (when there is a fix) and NAMED_VALUE_FLOAT
+        (:data:`NAMED_VALUES`) at most at ``report_hz``. Never raises into the control loop.
+
+        Parameters
+        ----------
+        status : WallStatus
+            The engine's state this tick.
+        min_distance_m, max_distance_m : float
+            The sonar's detection range, m (DISTANCE_SENSOR min/max_distance).
+        """
+        try:
+            self._report(status, min_distance_m, max_distance_m)
+        except OSError as e:
+            self.hb.note(f"send failed: {e}")
+
+    def _report(self, st: WallStatus, min_m: float, max_m: float) -> None:
+        now = self.clock()
+        ms = int((now - self._t0) * 1000) & 0xFFFFFFFF
+        texts = []
+        if self._reported_mode != (st.mode, st.reason):
+            if self._reported_mode is None or self._reported_mode[0] != st.mode:
+                sev = mavlink.MAV_SEVERITY_CRITICAL if st.mode == "FAILSAFE" else mavlink.MAV_SEVERITY_NOTICE
+                texts.append((sev, f"SS {st.mode}: {st.reason}"))
+            self._reported_mode = (st.mode, st.reason)
+        for key in st.alerts:
+            if key in self._reported_alerts:
+                continue
+            self._reported_alerts.append(key)
+            _, level, text = key
+            if text.startswith("autopilot:"):
+                continue  # the vehicle's own STATUSTEXT: a ground station has it already
+            if level == "alarm":
+                texts.append((mavlink.MAV_SEVERITY_ALERT, f"SS ALARM {text}"))
+            elif level == "warning":
+                texts.append((mavlink.MAV_SEVERITY_WARNING, f"SS {text}"))
+        with self._send_lock:
+            for sev, text in texts:
+                self._conn.mav.statustext_send(sev, text.encode("utf-8", "replace")[:50])
+            if now - self._last_report < self.report_period * 0.95:
+                return
+            self._last_report = now
+            if math.isfinite(st.x):
+                cov = 255 if not math.isfinite(st.x_var) else min(254, max(0, round(st.x_var * 1e4)))
+                quality = 0 if not math.isfinite(st.quality) else min(100, max(1, round(st.quality * 100)))
+                self._conn.mav.distance_sensor_send(
+                    ms, int(round(min_m * 100)), int(round(max_m * 100)),
+                    int(min(65535, max(0, round(st.x * 100)))), mavlink.MAV_DISTANCE_SENSOR_ULTRASOUND,
+                    0, mavlink.MAV_SENSOR_ROTATION_NONE, cov, 0.0, 0.0, [0.0, 0.0, 0.0, 0.0], quality)
+            values = (st.x, st.e_x, st.e_psi, st.e_z, float(MODE_CODES.get(st.mode, 99)))
+            for name, v in zip(NAMED_VALUES, values):
+                self._conn.mav.named_value_float_send(ms, name.encode("ascii"),
+                                                      float(v) if math.isfinite(v) else float("nan"))
+            self.reports_sent += 1
+
     # ------------------------------------------------------------------ threads
     def _write_loop(self) -> None:
-        """Heartbeat at heartbeat_hz; MANUAL_CONTROL repeated so no gap exceeds 1/manual_hz."""
+        """Heartbeat at heartbeat_hz and MANUAL_CONTROL repeated so no gap exceeds 1/manual_hz,
+        both only while the control loop is alive (module docstring); parameter and message
+        rate requests once the vehicle is seen."""
         while not self._stop.is_set():
             now = self.clock()
             try:
-                if now - self._last_hb_sent >= self.heartbeat_period:
+                alive = self.loop_alive(now)
+                if alive and now - self._last_hb_sent >= self.heartbeat_period:
                     self._send_heartbeat()
                 if now - self._last_manual_sent >= self.manual_period * 0.95:
-                    self._send_manual()
+                    if alive:
+                        self._send_manual()
+                    elif self._neutral_after_loss < NEUTRAL_ON_LOOP_LOSS:
+                        self._neutral_after_loss += 1
+                        self._send_manual()  # command_timeout_s <= loop_timeout_s: neutral
                 if (self.vehicle_seen and self._param_tries < 3 and now - self._param_sent > 2.0
-                        and any(p not in self.params for p in CONNECT_PARAMS)):
+                        and self._missing_params()):
                     self._request_params(now)
+                if (self.vehicle_seen and self._rate_tries < 3 and now - self._rate_sent > 2.0
+                        and len(self.rates_acked) < len(MESSAGE_RATES_HZ)):
+                    self._request_rates(now)
             except OSError as e:  # no peer yet on udpin, port gone: keep trying
                 self.hb.note(f"send failed: {e}")
             due = min(self._last_hb_sent + self.heartbeat_period,
                       self._last_manual_sent + self.manual_period * 0.95)
-            self._stop.wait(max(0.001, due - self.clock()))
+            self._stop.wait(min(0.05, max(0.001, due - self.clock())))
 
     def _read_loop(self) -> None:
         while not self._stop.is_set():
@@ -423,13 +639,29 @@ class MavlinkAutopilot:
                 name = msg.param_id.rstrip("\x00") if isinstance(msg.param_id, str) else \
                     msg.param_id.decode("ascii", "replace").rstrip("\x00")
                 self.params[name] = float(msg.param_value)
+            elif mtype == "STATUSTEXT":
+                text = msg.text if isinstance(msg.text, str) else msg.text.decode("utf-8", "replace")
+                text = text.rstrip("\x00")
+                level = ("alarm" if msg.severity <= _ALARM_SEVERITY else
+                         "warning" if msg.severity == _WARNING_SEVERITY else "info")
+                with self._ack_cv:
+                    self.statustexts.append((t, int(msg.severity), text))
+                    self._samples.append(AutopilotText(t=t, level=level, text=text))
+                    self._ack_cv.notify_all()
             elif mtype == "COMMAND_ACK":
                 with self._ack_cv:
+                    if (msg.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL
+                            and msg.result == mavlink.MAV_RESULT_ACCEPTED):
+                        # ArduSub's ACK does not say which message: count one per accepted ACK
+                        pending = [m for m in MESSAGE_RATES_HZ if m not in self.rates_acked]
+                        if pending:
+                            self.rates_acked.add(pending[0])
                     self._acks.append(msg)
                     self._ack_cv.notify_all()
 
     def close(self) -> None:
-        """Send neutral, stop the threads and close the connection (idempotent)."""
+        """Send neutral, stop the threads and close the connection (idempotent). The heartbeat
+        stops with the threads, so the vehicle's GCS failsafe takes over."""
         if self._stop.is_set():
             return
         with self._state_lock:

@@ -17,6 +17,14 @@ from sim.virtual.oculus import OculusServer
 from sim.virtual.pty import PtyDevice
 
 
+#: The autopilot's endpoints of ``sonarservo vehicle`` (docs/HARDWARE.md): it sends to the
+#: core at UDP 127.0.0.1:CORE_PORT and to a ground station at 127.0.0.1:GCS_PORT.
+CORE_PORT = 14555
+GCS_PORT = 14550
+#: Water temperature the depth sensors report, degC.
+KELLER_TEMPERATURE_C = 15.0
+
+
 class VirtualVehicle:
     """The simulator, paced to the wall clock, behind every device's real wire format.
 
@@ -45,6 +53,13 @@ class VirtualVehicle:
     truth_out : path or None
         CSV of the true wall distance/yaw/depth at 10 Hz (``t_monotonic,sim_t,x,psi,z,armed``)
         for scoring a run from outside; never sent to the core.
+    core_port : int
+        UDP port on 127.0.0.1 the autopilot sends to for the core (the link file's
+        ``udpin:127.0.0.1:PORT``); 0 = a free port (``mav_port`` says which).
+    gcs_port : int or None
+        A second autopilot endpoint, UDP 127.0.0.1:PORT, for a ground station (QGroundControl's
+        and MAVProxy's default ``udpin`` port 14550); messages are routed between the two, so
+        both see everything and both can command. None: no ground-station endpoint.
     """
 
     def __init__(self, scenario: str = "paper-calm", run_dir: str | os.PathLike | None = None, *,
@@ -52,7 +67,8 @@ class VirtualVehicle:
                  signing_key: bytes | None = None, signing_key_file: str = "",
                  dvl_hz: float = 5.0, gyro_hz: float = 100.0, step_s: float = 0.01,
                  rho: float = 1000.0, p_atm_bar: float = 1.01325,
-                 truth_out: str | os.PathLike | None = None, dvl_format: str = "pd0") -> None:
+                 truth_out: str | os.PathLike | None = None, dvl_format: str = "pd0",
+                 core_port: int = 0, gcs_port: int | None = GCS_PORT) -> None:
         import tempfile
 
         from core.drivers.mavlink import ManualScaling
@@ -83,14 +99,22 @@ class VirtualVehicle:
         self.gyro_dev = PtyDevice(self.run_dir / "gyro")
         self.depth_dev = PtyDevice(self.run_dir / "depth")
         self.gyro = Dsp3000Device(self.gyro_dev, gyro_hz)
-        self.keller = KellerSlave(self.depth_dev, self._p1_bar, lambda: 15.0, echo=keller_echo)
+        self.keller = KellerSlave(self.depth_dev, self._p1_bar, lambda: KELLER_TEMPERATURE_C,
+                                  echo=keller_echo)
         self.sonar = OculusServer("127.0.0.1", 0)
-        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        s.bind(("127.0.0.1", 0))
-        self.mav_port = s.getsockname()[1]
-        s.close()
-        self.mav = MavlinkVehicle(f"udpout:127.0.0.1:{self.mav_port}", scaling=self.scaling,
-                                  signing_key=signing_key, p_atm_bar=p_atm_bar, rho=rho)
+        if core_port:
+            self.mav_port = int(core_port)
+        else:
+            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            s.bind(("127.0.0.1", 0))
+            self.mav_port = s.getsockname()[1]
+            s.close()
+        self.gcs_port = gcs_port
+        urls = [f"udpout:127.0.0.1:{self.mav_port}"]
+        if gcs_port is not None:
+            urls.append(f"udpout:127.0.0.1:{int(gcs_port)}")
+        self.mav = MavlinkVehicle(urls, scaling=self.scaling, signing_key=signing_key,
+                                  p_atm_bar=p_atm_bar, rho=rho)
         # state shared with the devices
         self.depth = float(self.scenario.z0)
         self.attitude = (0.0, 0.0, 0.0)
@@ -171,8 +195,11 @@ class VirtualVehicle:
             self.rates = (0.0, 0.0, gyro_r)
         self.gyro.feed(self.rates[2], dt, self.sim_t)
         if self.sim_t + 1e-9 >= self._next_att:
-            self.mav.publish(*self.attitude, *self.rates, self.depth)
-            self._next_att += 0.1  # ATTITUDE and SCALED_PRESSURE2 at 10 Hz
+            nu, eta = sim.nu, sim.eta
+            self.mav.publish(*self.attitude, *self.rates, self.depth, KELLER_TEMPERATURE_C,
+                             u=float(nu[0]), v=float(nu[1]), w=float(nu[2]),
+                             north=float(eta[0]), east=float(eta[1]))
+            self._next_att += 0.1  # the autopilot's state at 10 Hz (it sends at its own rates)
             tr = sim.wall_truth()
             if tr is not None:
                 self.truth = tr
@@ -280,7 +307,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--signing-key", default=None, help="32-byte MAVLink 2 signing key file (both ends)")
     ap.add_argument("--duration", type=float, default=None, help="stop after this many wall seconds")
     ap.add_argument("--truth-out", default=None, help="CSV of the true wall distance, yaw, depth at 10 Hz (scoring)")
+    ap.add_argument("--core-port", type=int, default=CORE_PORT,
+                    help=f"UDP port on 127.0.0.1 the autopilot sends to for the core (default {CORE_PORT}; 0: a free one)")
+    ap.add_argument("--gcs-port", type=int, default=GCS_PORT,
+                    help=f"UDP port on 127.0.0.1 for a ground station beside the core (default {GCS_PORT}, "
+                         "QGroundControl's and MAVProxy's; 0: none)")
     a = ap.parse_args(argv)
+    for flag, port in (("--core-port", a.core_port), ("--gcs-port", a.gcs_port)):
+        if not 0 <= port <= 65535:
+            print(f"sonarservo vehicle: {flag}: {port} is not a UDP port (0-65535)", file=sys.stderr)
+            return 2
     key = None
     key_file = ""
     if a.signing_key:
@@ -294,12 +330,15 @@ def main(argv: list[str] | None = None) -> int:
     try:
         veh = VirtualVehicle(a.scenario, a.run_dir, speed=a.speed, seed=a.seed, keller_echo=a.keller_echo,
                              signing_key=key, signing_key_file=key_file, truth_out=a.truth_out,
-                             dvl_format=a.dvl_format)
+                             dvl_format=a.dvl_format, core_port=a.core_port,
+                             gcs_port=a.gcs_port or None)
     except (ValueError, OSError) as e:
         print(f"sonarservo vehicle: {e}", file=sys.stderr)
         return 2
     out = veh.write_linkfile(a.link_out)
-    print(f"sonarservo vehicle: scenario {veh.scenario.name}, link file {out}", flush=True)
+    gcs = f", ground station udpin:127.0.0.1:{veh.gcs_port}" if veh.gcs_port else ""
+    print(f"sonarservo vehicle: scenario {veh.scenario.name}, link file {out}, autopilot to the core "
+          f"at udpin:127.0.0.1:{veh.mav_port}{gcs}", flush=True)
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: (stop.set(), veh._stop.set()))
