@@ -21,6 +21,11 @@ with the input's format, mutation and a hex prefix, and the inputs saved under
 
 Work is split over ``--jobs`` processes (multiprocessing), each drawing from its own seeded
 generator, so a run is reproducible for a given ``--seed`` and ``--jobs``.
+
+``--throughput`` instead measures decoding speed, MB/s, per format on two ~4 MB inputs:
+its seed recordings repeated (records back to back) and random bytes; for each the
+``sonarservo decode`` scanner alone and the whole command (JSON lines to /dev/null). Median
+of ``--repeats`` runs, one process.
 """
 from __future__ import annotations
 
@@ -243,6 +248,44 @@ def _work(args: tuple[str, int, int, str, str]) -> dict:
     return {"fmt": fmt, "n": n, "bad": bad, "shown": shown, "cpu_s": time.perf_counter() - t0}
 
 
+# ----------------------------------------------------------------------------------------------
+# throughput
+def _scanner(fmt: str):
+    return {"pd0": scan.scan_pd0, "pd6": scan.scan_pd6, "dsp3000": scan.scan_dsp3000, "keller": scan.scan_keller,
+            "oculus": scan.scan_oculus,
+            "glf": lambda d: scan._scan_sync(d, b"*", lambda x, o: glf.decode_glf_record(x, o))}[fmt]
+
+
+def throughput(repeats: int, size: int = 4_000_000) -> None:
+    import contextlib
+    import statistics
+    import tempfile
+    pool = seeds()
+    rng = random.Random(5)
+    print(f"# decode throughput, MB/s (median of {repeats}); inputs ~{size / 1e6:.0f} MB", flush=True)
+    print(f"{'format':8s} {'input':10s} {'records':>8s} {'scan MB/s':>10s} {'decode CLI MB/s':>16s}")
+    with tempfile.TemporaryDirectory() as tmp:
+        for fmt in FORMATS:
+            good = b"".join(pool[fmt])
+            for what, data in (("records", good * max(1, size // len(good))), ("random", rng.randbytes(size))):
+                t_scan, t_cli, n = [], [], 0
+                for _ in range(repeats):
+                    t0 = time.perf_counter()
+                    n = sum(1 for _o, r in _scanner(fmt)(data) if not isinstance(r, DecodeError))
+                    t_scan.append(time.perf_counter() - t0)
+                    if fmt != "glf":  # the CLI reads GLF as a ZIP archive
+                        p = Path(tmp) / "in.bin"
+                        p.write_bytes(data)
+                        with open(os.devnull, "w") as null, contextlib.redirect_stdout(null), \
+                                contextlib.redirect_stderr(null):
+                            t0 = time.perf_counter()
+                            scan.main([fmt, str(p)])
+                            t_cli.append(time.perf_counter() - t0)
+                mb = len(data) / 1e6
+                cli = f"{mb / statistics.median(t_cli):16.2f}" if t_cli else f"{'-':>16s}"
+                print(f"{fmt:8s} {what:10s} {n:8d} {mb / statistics.median(t_scan):10.2f} {cli}", flush=True)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--n", type=int, default=1_000_000, help="inputs per format")
@@ -250,7 +293,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--only", default=",".join(FORMATS), help="comma-separated formats")
     ap.add_argument("--save", default="/tmp/sonarservo-fuzz", help="folder for the inputs that failed")
+    ap.add_argument("--throughput", action="store_true", help="measure decoding MB/s instead of fuzzing")
+    ap.add_argument("--repeats", type=int, default=3, help="with --throughput: runs per figure")
     args = ap.parse_args(argv)
+    if args.throughput:
+        throughput(args.repeats)
+        return 0
     fmts = [f for f in args.only.split(",") if f]
     Path(args.save).mkdir(parents=True, exist_ok=True)
     print(f"# bench_fuzz: {args.n} inputs per format, {args.jobs} processes, seed {args.seed}, "

@@ -228,7 +228,7 @@ def scan_keller(data: bytes):
         func = np.zeros(n, dtype=np.uint8)
         f = np.frombuffer(win, dtype=np.uint8)[1:n + 1]
         func[:len(f)] = f
-        v = {L: crc_valid_at(win, L, n) for L in {*_REQUEST_LEN.values(), *_RESPONSE_LEN.values(), EXCEPTION_LEN}}
+        v = crc_valid_at(win, (*_REQUEST_LEN.values(), *_RESPONSE_LEN.values(), EXCEPTION_LEN), n)
         read = (func == F73_READ_FLOAT) | (func == F74_READ_INT)
         init = func == F48_INIT
         req = (init & v[_REQUEST_LEN[F48_INIT]]) | (read & v[_REQUEST_LEN[F73_READ_FLOAT]])

@@ -75,30 +75,50 @@ def crc16_modbus(data: bytes | bytearray) -> int:
     return crc
 
 
-def crc_valid_at(data: bytes | bytearray | memoryview, length: int, n_starts: int | None = None) -> np.ndarray:
-    """For every start offset ``o`` (``0 <= o < n_starts``): does the ``length``-byte frame
-    ``data[o:o + length]`` end in the CRC of its other bytes (high byte first)?
+def crc_valid_at(data: bytes | bytearray | memoryview, length: int | tuple[int, ...],
+                 n_starts: int | None = None) -> np.ndarray | dict[int, np.ndarray]:
+    """For every start offset ``o`` (``0 <= o < n_starts``, default all): does the
+    ``length``-byte frame ``data[o:o + length]`` end in the CRC of its other bytes (high
+    byte first)?
 
-    All start offsets at once (numpy, one table lookup per byte position of the frame), so a
-    bus capture is scanned for frames in linear time with no Python loop per byte. Starts
-    whose frame would run past the data end are False.
+    All start offsets at once (numpy: one table lookup per byte position of the frame, the
+    running CRC shared by all the lengths asked), so a bus capture is scanned for frames in
+    linear time with no Python work per byte. Starts whose frame would run past the data
+    end are False.
+
+    Parameters
+    ----------
+    length : int or tuple of int
+        Frame length(s), CRC included (>= 3).
 
     Returns
     -------
-    ndarray (n_starts,) bool
+    ndarray (n_starts,) bool, or a dict of them by length when ``length`` is a tuple
     """
+    lengths = (length,) if isinstance(length, int) else tuple(sorted(set(length)))
     a = np.frombuffer(data, dtype=np.uint8)
     n = len(a) if n_starts is None else n_starts
-    m = max(0, min(n, len(a) - length + 1))  # starts whose whole frame fits
-    out = np.zeros(n, dtype=bool)
-    if m == 0 or length < 3:
-        return out
-    crc = np.full(m, 0xFFFF, dtype=np.uint16)
-    for k in range(length - 2):
-        crc = _CRC_TABLE_NP[(crc ^ a[k:k + m]) & 0xFF] ^ (crc >> 8)
-    want = (a[length - 2:length - 2 + m].astype(np.uint16) << 8) | a[length - 1:length - 1 + m]
-    out[:m] = crc == want
-    return out
+    out = {L: np.zeros(n, dtype=bool) for L in lengths}
+    m0 = max(0, min(n, len(a) - min(lengths) + 1))  # starts where the shortest frame fits
+    crc = np.full(m0, 0xFFFF, dtype=np.uint16)
+    for k in range(max(lengths) - 2):
+        for L in lengths:
+            if L - 2 == k:
+                _check_at(a, crc, L, out[L])
+        m = max(0, min(m0, len(a) - k))
+        crc = _CRC_TABLE_NP[(crc[:m] ^ a[k:k + m]) & 0xFF] ^ (crc[:m] >> 8)
+    for L in lengths:
+        if L - 2 == max(lengths) - 2:
+            _check_at(a, crc, L, out[L])
+    return out[length] if isinstance(length, int) else out
+
+
+def _check_at(a: np.ndarray, crc: np.ndarray, length: int, out: np.ndarray) -> None:
+    """``out[o] = crc[o] == the two bytes after the first length - 2`` where the frame fits."""
+    m = max(0, min(len(crc), len(a) - length + 1))
+    if m:
+        want = (a[length - 2:length - 2 + m].astype(np.uint16) << 8) | a[length - 1:length - 1 + m]
+        out[:m] = crc[:m] == want
 
 
 def _frame(body: bytes) -> bytes:
