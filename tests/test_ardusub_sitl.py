@@ -1,0 +1,229 @@
+"""The core's MAVLink driver against the real ArduSub firmware, built for software in the loop.
+
+Set ``ARDUSUB_SITL`` to a folder holding ArduPilot's ArduSub SITL and its ``run-sitl`` start
+script (``.ci/run`` sets it where one is installed beside the checkout); without it every test
+here skips and says so. The SITL's TCP ports 5760 and 5763 are fixed (one SITL per machine):
+the tests skip if something already listens on 5760. Its UDP output goes to a free port.
+
+What is checked, on the firmware's own messages: arm, mode (MANUAL accepted, a refusal with
+its reason), each axis's sign and scale on the RC input ArduSub makes of MANUAL_CONTROL (the
+driver undoing JS_GAIN_DEFAULT 0.5), the yaw actually turning the vehicle, the depth sensor
+(SCALED_PRESSURE2) at the 10 Hz the driver asks for, disarm, and the vehicle disarming itself
+(FS_GCS_ENABLE) after the process running the core's link is killed.
+"""
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from core.drivers import LinkError
+from core.drivers.mavlink import ManualScaling, MavlinkAutopilot, mavlink, mavlink2_connection
+
+from helpers import wait_for
+
+SITL_DIR = os.environ.get("ARDUSUB_SITL", "")
+ROOT = Path(__file__).resolve().parents[1]
+
+pytestmark = pytest.mark.skipif(
+    not (SITL_DIR and (Path(SITL_DIR) / "run-sitl").is_file()),
+    reason="ArduSub SITL not available: set ARDUSUB_SITL to the folder with ArduSub's SITL "
+           "build and its run-sitl script (.ci/run does where it is installed)")
+
+#: What the link file would say for a BlueROV2-like vehicle: force at full stick, gain 1.
+SCALING = ManualScaling(X_full=40.0, Y_full=40.0, Z_full=40.0, N_full=8.0)
+
+
+def free_udp_port() -> int:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
+
+
+def port_busy(port: int) -> bool:
+    with socket.socket() as s:
+        return s.connect_ex(("127.0.0.1", port)) == 0
+
+
+@pytest.fixture(scope="module")
+def sitl(tmp_path_factory):
+    """A freshly started SITL (parameters wiped): yields the UDP port its SERIAL1 sends to."""
+    if port_busy(5760):
+        pytest.skip("TCP 127.0.0.1:5760 is taken (another SITL running?): one SITL per machine")
+    run_dir = tmp_path_factory.mktemp("sitl")
+    udp = free_udp_port()
+    env = dict(os.environ, SITL_RUN_DIR=str(run_dir), SITL_SERIAL1=f"udpclient:127.0.0.1:{udp}")
+    script = str(Path(SITL_DIR) / "run-sitl")
+    out = subprocess.run([script, "start"], env=env, capture_output=True, text=True, timeout=60)
+    if out.returncode != 0:
+        pytest.fail(f"run-sitl start failed: {out.stdout}{out.stderr}")
+    try:
+        yield udp
+    finally:
+        subprocess.run([script, "stop"], env=env, capture_output=True, timeout=30)
+
+
+@pytest.fixture
+def core(sitl):
+    ap = MavlinkAutopilot("tcp:127.0.0.1:5760", scaling=SCALING, ack_timeout_s=3.0)
+    assert wait_for(lambda: ap.vehicle_seen, 30.0), "no HEARTBEAT from the SITL within 30 s"
+    yield ap
+    try:
+        if ap.armed:
+            ap.disarm()
+    finally:
+        ap.close()
+
+
+def monitor(udp: int):
+    """A listener on the SITL's UDP output that sends nothing (sysid 250: not the GCS)."""
+    return mavlink2_connection(f"udpin:127.0.0.1:{udp}", source_system=250, source_component=1)
+
+
+def arm_when_ready(ap: MavlinkAutopilot, timeout: float = 40.0) -> None:
+    """Arm once the firmware's arming checks pass (its sensors settle after boot); a refusal
+    meanwhile must carry the firmware's reason."""
+    t_end = time.monotonic() + timeout
+    while True:
+        try:
+            ap.arm()
+            return
+        except LinkError as e:
+            assert "MAV_RESULT_FAILED: " in str(e) or "no COMMAND_ACK" in str(e), e
+            if time.monotonic() > t_end:
+                raise
+            time.sleep(0.5)
+
+
+def rc_input(mon, timeout: float = 3.0):
+    """The next RC_CHANNELS: (throttle, yaw, forward, lateral) RC input in us (ArduSub RCMAP)."""
+    m = mon.recv_match(type="RC_CHANNELS", blocking=True, timeout=timeout)
+    assert m is not None, "no RC_CHANNELS from the SITL"
+    return m.chan3_raw, m.chan4_raw, m.chan5_raw, m.chan6_raw
+
+
+def test_arm_mode_refusal_with_reason_and_disarm(core):
+    assert wait_for(lambda: "JS_GAIN_DEFAULT" in core.params and core.gcs_sysid_param() is not None, 10.0)
+    assert core.gcs_sysid_param() == ("MAV_GCS_SYSID", 255.0)  # this firmware's name
+    assert core.gain == 0.5
+    core.set_mode("MANUAL")
+    # refused, and the firmware's STATUSTEXT reason is in the error
+    with pytest.raises(LinkError, match=r"set mode AUTO refused by sysid 1 \(COMMAND_ACK result "
+                                        r"MAV_RESULT_FAILED: Mode change failed: AUTO requires position\)"):
+        core.set_mode("AUTO")
+    arm_when_ready(core)
+    assert wait_for(lambda: core.armed and core.mode == "MANUAL", 3.0)
+    core.disarm()
+    assert wait_for(lambda: not core.armed, 3.0)
+
+
+def test_each_axis_sign_and_scale_with_the_gain_undone(core, sitl):
+    mon = monitor(sitl)
+    try:
+        core.set_mode("MANUAL")
+        arm_when_ready(core)
+        assert wait_for(lambda: core.armed, 3.0)
+        # a quarter of full scale: x = 1000 * 10 / (0.5 * 40) = 500 -> 1500 + 500 * 0.4 * 0.5 us
+        cases = {"X": ([10.0, 0, 0, 0], (1500, 1500, 1600, 1500)),
+                 "Y": ([0, 10.0, 0, 0], (1500, 1500, 1500, 1600)),
+                 "Z down": ([0, 0, 10.0, 0], (1400, 1500, 1500, 1500)),
+                 "N clockwise": ([0, 0, 0, 2.0], (1500, 1600, 1500, 1500))}
+        for axis, (tau, want) in cases.items():
+            def matches():
+                core.send_tau(np.array(tau))
+                return all(abs(a - b) <= 2 for a, b in zip(rc_input(mon), want))
+            assert wait_for(matches, 5.0, step=0.05), (axis, rc_input(mon), want)
+        # the yaw really turns the vehicle clockwise seen from above (yaw rate > 0)
+        t_end = time.monotonic() + 5.0
+        rate = 0.0
+        while time.monotonic() < t_end and rate < 0.1:
+            core.send_tau(np.array([0, 0, 0, 4.0]))
+            m = mon.recv_match(type="ATTITUDE", blocking=True, timeout=1.0)
+            rate = m.yawspeed if m is not None else rate
+        assert rate >= 0.1, rate
+        core.send_tau(np.zeros(4))
+        assert wait_for(lambda: (core.send_tau(np.zeros(4)), rc_input(mon))[1] == (1500, 1500, 1500, 1500), 3.0)
+    finally:
+        mon.close()
+
+
+def test_depth_sensor_streams_at_the_rate_the_driver_asks(core):
+    assert wait_for(lambda: len(core.rates_acked) == 2, 10.0), "SET_MESSAGE_INTERVAL not ACKed"
+    n0 = core.press.count
+    stamps = []
+    while len(stamps) < 21:  # arrival stamps of 20 SCALED_PRESSURE2
+        n = core.press.count
+        assert wait_for(lambda: core.press.count > n, 2.0)
+        stamps.append(core.press.last_t)
+    assert core.press.count > n0
+    rate = 20 / (stamps[-1] - stamps[0])
+    assert rate >= 9.0, f"SCALED_PRESSURE2 at {rate:.1f} Hz"
+    depth = [s.z for s in core.drain() if type(s).__name__ == "DepthSample"]
+    assert depth and all(-1.0 < z < 5.0 for z in depth)  # near the surface, m
+
+
+CORE_SCRIPT = textwrap.dedent("""
+    import sys, time
+    import numpy as np
+    from core.drivers.mavlink import MavlinkAutopilot
+    ap = MavlinkAutopilot("tcp:127.0.0.1:5763", ack_timeout_s=3.0)
+    t_end = time.monotonic() + 30
+    while not ap.vehicle_seen and time.monotonic() < t_end:
+        time.sleep(0.05)
+    ap.set_mode("MANUAL")
+    ap.arm()  # the earlier tests waited for the arming checks
+    print("armed", flush=True)
+    while True:  # the control loop
+        ap.send_tau(np.zeros(4))
+        time.sleep(0.02)
+""")
+
+
+def test_vehicle_disarms_itself_after_the_core_is_killed(sitl):
+    """The core's process dies (SIGKILL: no clean-up at all). FS_GCS_ENABLE 2, FS_GCS_TIMEOUT 5 s:
+    with neither HEARTBEAT nor MANUAL_CONTROL from sysid 255 the firmware disarms."""
+    mon = monitor(sitl)
+    proc = subprocess.Popen([sys.executable, "-c", CORE_SCRIPT], cwd=ROOT, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout.readline().strip() == "armed", proc.stderr.read()
+
+        def armed():
+            m = mon.recv_match(type="HEARTBEAT", blocking=True, timeout=2.0)
+            while m is not None and m.get_srcSystem() != 1:
+                m = mon.recv_match(type="HEARTBEAT", blocking=True, timeout=2.0)
+            return m is not None and bool(m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+
+        assert wait_for(armed, 5.0)
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(5)
+        t_kill = time.monotonic()
+        texts = []
+
+        def disarmed():
+            m = mon.recv_match(type=["HEARTBEAT", "STATUSTEXT"], blocking=True, timeout=1.0)
+            if m is not None and m.get_type() == "STATUSTEXT":
+                texts.append(m.text)
+            return (m is not None and m.get_type() == "HEARTBEAT" and m.get_srcSystem() == 1
+                    and not m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+
+        assert wait_for(disarmed, 15.0, step=0.0), texts
+        # FS_GCS_TIMEOUT 5 s after the last heartbeat (1 Hz) or MANUAL_CONTROL: not at once, and
+        # not the pilot-input failsafe (which SITL's simulated RC receiver keeps from firing)
+        assert 4.0 <= time.monotonic() - t_kill <= 8.0, (time.monotonic() - t_kill, texts)
+        assert "Disarming motors" in texts
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(5)
+        mon.close()
