@@ -170,7 +170,7 @@ async def test_invalid_entries_refused_with_reason_and_nothing_applied(core):
         await type_value(pilot, "abc")
         assert "kx: 'abc' is not a number" in main.message.plain and "nothing changed" in main.message.plain
         await type_value(pilot, "7")  # bounds of kx are (0, 5]
-        assert "kx: 7 is out of bounds (0, 5]" in main.message.plain
+        assert "kx: 7 is out of bounds [0.01, 5]" in main.message.plain
         await type_value(pilot, "-0.1")
         assert "out of bounds" in main.message.plain
         await _select(pilot, main, 0)  # x_d in [0.5, 30] m
