@@ -239,12 +239,13 @@ def test_bad_input_through_the_installed_command_has_no_traceback():
 
 
 # ---------------------------------------------------------------- the Dask path (sim.experiments.executor)
-_TIMING_KEYS = ("wall_time_s", "realtime_factor", "cpu_time_s", "realtime_factor_cpu")
+_RUN_KEYS = ("ex_max_m", "epsi_max_deg", "ez_max_m", "eydot_max_mps", "ex_rms_m", "epsi_rms_deg", "ez_rms_m",
+             "eydot_rms_mps", "min_wall_distance_m", "fixes_accepted", "fixes_rejected",
+             "saturation_fraction", "final_mode", "ticks")
 
 
 def _metrics(results) -> list[list[dict]]:
-    return [[{k: v for k, v in run.summary.items() if k not in _TIMING_KEYS} for run in r.runs]
-            for r in results]
+    return [[{k: run.summary[k] for k in _RUN_KEYS} for run in r.runs] for r in results]
 
 
 @pytest.fixture(scope="module")

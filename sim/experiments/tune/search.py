@@ -149,14 +149,14 @@ def open_storage(storage: str | None) -> Any:
 
 def make_sampler(name: str, seed: int, spec: TuneSpec) -> optuna.samplers.BaseSampler:
     """TPE (multivariate, constant liar for the batch; it reads the standoff constraint each
-    trial sets) or CMA-ES started at the defaults (the constraint through the penalty only)."""
+    trial sets) or CMA-ES (from the middle of the ranges; the defaults are trial 0 all the same;
+    the constraint through the penalty only)."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
         if name == "tpe":
             return optuna.samplers.TPESampler(seed=seed, multivariate=True, constant_liar=True)
         if name == "cmaes":
-            return optuna.samplers.CmaEsSampler(x0=spec.defaults(), seed=seed,
-                                                warn_independent_sampling=False)
+            return optuna.samplers.CmaEsSampler(seed=seed, warn_independent_sampling=False)
     raise TuneError(f"--sampler: {name!r}; known: {', '.join(SAMPLERS)}")
 
 
@@ -224,8 +224,9 @@ def _record(trial: optuna.trial.Trial, tc: TrialCost, runs: Sequence[RunCost]) -
     trial.set_user_attr("diverged", tc.diverged)
     violation = tc.violation_m if math.isfinite(tc.violation_m) else _DIVERGED_VIOLATION
     trial.set_user_attr("violation_m", violation)
-    # Optuna's constraint (<= 0 feasible): metres closer than the standoff; a divergence counts
-    trial.set_constraint("standoff_m", _DIVERGED_VIOLATION if tc.diverged else violation)
+    if isinstance(trial.study.sampler, optuna.samplers.TPESampler):  # the one that reads it
+        # Optuna's constraint (<= 0 feasible): metres closer than the standoff; a divergence counts
+        trial.set_constraint("standoff_m", _DIVERGED_VIOLATION if tc.diverged else violation)
     trial.set_user_attr("runs", [{"scenario": r.scenario, "seed": r.seed, "cost": r.cost, "error": r.error,
                                   "settling_time_s": r.terms.get("settling_time_s", math.nan), **r.metrics}
                                  for r in runs])
