@@ -85,7 +85,19 @@ P_VC = 131
 P_TMEAN = 134
 P_DEPTH = 135
 P_WMODE = 136
-N_P = 137
+P_NST = 137              # number of hull stations (1 = the point body at CO)
+P_XI = 138               # station positions along body x from CO, m (MAX_STATIONS slots)
+P_WST = 138 + 8          # station weights (sum 1)
+N_P = 138 + 16
+
+#: most hull stations the packed vector holds
+MAX_STATIONS = 8
+#: Hull length over which the wave loads are integrated, m (the Nessie IV envelope, 0.70 m;
+#: docs/VEHICLE.md §5 "Wave loads along the hull"). The hull is taken centred on CO, its nose
+#: at the sonar lever arm (0.35 m).
+HULL_LENGTH_M = 0.70
+#: Gauss-Legendre stations along the hull (5 integrate the strip loads of a 0.9 m wave to 1e-9)
+HULL_STATIONS = 5
 
 #: where wave kinematics are evaluated (docs/VEHICLE.md §5)
 WAVE_AT_MEAN = "mean"      # low-pass filtered position: linear orbit, no drift (default)
@@ -157,29 +169,29 @@ def restoring_forces(params: dict, eta: np.ndarray) -> np.ndarray:
 
 
 def rhs_numpy(params: dict, eta: np.ndarray, nu: np.ndarray, tau: np.ndarray,
-              u_f: np.ndarray | None = None, a_w: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+              u_f: np.ndarray | None = None, a_w: np.ndarray | None = None,
+              stations: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Readable right-hand side of eqs. 1 and 5 (no thruster lag): (eta_dot, nu_dot).
 
     Parameters
     ----------
     eta, nu, tau : ndarray, shape (6,)
-    u_f : ndarray, shape (3,), optional
-        Fluid velocity at the vehicle (current + waves), NED, m/s.
-    a_w : ndarray, shape (3,), optional
-        Wave acceleration, NED, m/s^2.
+    u_f : ndarray, shape (3,) or (n, 3), optional
+        Fluid velocity (current + waves), NED, m/s: at CO, or at each of n hull stations.
+    a_w : ndarray, shape (3,) or (n, 3), optional
+        Wave acceleration, NED, m/s^2, at the same points.
+    stations : (xi, w), optional
+        Hull stations and weights (:func:`hull_stations`) for the (n, 3) form; None: one
+        point at CO.
     """
     R = J1(eta[3:])
     u_f = np.zeros(3) if u_f is None else np.asarray(u_f, float)
     a_w = np.zeros(3) if a_w is None else np.asarray(a_w, float)
+    xi, w = (np.zeros(1), np.ones(1)) if stations is None else stations
+    tau_wave, ufb = strip_wave_load(params, eta, nu, u_f, a_w, xi, w)
     nu_r = nu.copy()
-    nu_r[:3] -= R.T @ u_f
+    nu_r[:3] -= ufb
     MRB, MA = rigid_body_mass(params), added_mass(params)
-    W, B = weight_buoyancy(params)
-    rhoV = B / params["g"]
-    ab = R.T @ a_w
-    afb = ab - np.cross(nu[3:], R.T @ u_f)  # d/dt (R^T u_f) in {b}
-    tau_wave = np.concatenate([rhoV * ab + MA[:3, :3] @ afb,
-                               rhoV * np.cross(np.asarray(params["r_bb"], float), ab)])
     f = (tau + tau_wave - coriolis_matrix(MRB, nu) @ nu - coriolis_matrix(MA, nu_r) @ nu_r
          - damping(params, nu_r) @ nu_r - restoring_forces(params, eta))
     nu_dot = np.linalg.solve(MRB + MA, f)
@@ -188,9 +200,79 @@ def rhs_numpy(params: dict, eta: np.ndarray, nu: np.ndarray, tau: np.ndarray,
 
 
 # --------------------------------------------------------------------------- fast path
+def hull_stations(length_m: float = HULL_LENGTH_M, n: int = HULL_STATIONS) -> tuple[np.ndarray, np.ndarray]:
+    """Stations and weights of the strip integral over the hull (docs/VEHICLE.md §5).
+
+    Gauss-Legendre nodes on [-L/2, L/2] along body x from CO, weights summing to 1, so that
+    ``sum_j w_j f(xi_j)`` is the hull average of f (exact for polynomials of degree 2n - 1).
+    ``n = 1`` is the point body at CO (the model before the strip loads).
+
+    Returns
+    -------
+    xi : ndarray, shape (n,)
+        Station positions, m (body x, from CO).
+    w : ndarray, shape (n,)
+        Weights (sum 1).
+    """
+    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or not 1 <= n <= MAX_STATIONS:
+        raise ValueError(f"hull_stations: {n!r} must be an int in [1, {MAX_STATIONS}]")
+    if isinstance(length_m, bool) or not isinstance(length_m, (int, float)) \
+            or not math.isfinite(length_m) or not 0.0 <= length_m <= 10.0:
+        raise ValueError(f"hull_length_m: {length_m!r} must be a length in [0, 10] m")
+    x, w = np.polynomial.legendre.leggauss(int(n))
+    return 0.5 * float(length_m) * x, 0.5 * w
+
+
+def strip_wave_load(params: dict, eta: np.ndarray, nu: np.ndarray, u_f: np.ndarray,
+                    a_w: np.ndarray, xi: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Wave load summed over hull stations (strip theory, inertia terms; docs/VEHICLE.md §5).
+
+    Every station j carries the share w_j of the Froude-Krylov and added-mass inertia,
+    ``F_j = rho V R^T a_j + M_A,11 (R^T a_j - omega x R^T u_j)``, applied at r_j = (xi_j, 0, 0):
+
+        tau_wave = sum_j w_j [F_j; r_j x F_j] + [0; rho V r_b x sum_j w_j R^T a_j]
+
+    so the sway component of F_j times its arm xi_j is the yaw moment N = sum w_j xi_j F_y,j
+    (and -xi_j F_z,j the pitch moment). One station at CO is the point model.
+
+    Parameters
+    ----------
+    eta, nu : ndarray, shape (6,)
+    u_f : ndarray, shape (n, 3)
+        Fluid velocity (current + waves) at each station, NED, m/s.
+    a_w : ndarray, shape (n, 3)
+        Wave acceleration along each station's path, NED, m/s^2.
+    xi, w : ndarray, shape (n,)
+        Stations (m, body x from CO) and weights (:func:`hull_stations`).
+
+    Returns
+    -------
+    tau_wave : ndarray, shape (6,)
+        N and N m at CO, body frame.
+    u_fb : ndarray, shape (3,)
+        Hull-averaged fluid velocity in {b}, m/s (enters nu_r).
+    """
+    R = J1(eta[3:])
+    MA = added_mass(params)[:3, :3]
+    rhoV = (params["m"] * params["g"] + params["buoy_excess_N"]) / params["g"]
+    tau = np.zeros(6)
+    ufb_mean = np.zeros(3)
+    ab_mean = np.zeros(3)
+    for uj, aj, x_j, w_j in zip(np.atleast_2d(u_f), np.atleast_2d(a_w), xi, w):
+        ufb, ab = R.T @ uj, R.T @ aj
+        F = rhoV * ab + MA @ (ab - np.cross(nu[3:], ufb))
+        tau[:3] += w_j * F
+        tau[3:] += w_j * np.cross([x_j, 0.0, 0.0], F)
+        ufb_mean += w_j * ufb
+        ab_mean += w_j * ab
+    tau[3:] += rhoV * np.cross(np.asarray(params["r_bb"], float), ab_mean)
+    return tau, ufb_mean
+
+
 def pack_params(params: dict, *, current_ned=(0.0, 0.0, 0.0), thruster_lag: bool = True,
                 mean_tau_s: float = MEAN_POSITION_TAU_S, depth_m: float = 4.0,
-                wave_point: str = WAVE_AT_MEAN) -> np.ndarray:
+                wave_point: str = WAVE_AT_MEAN, hull_length_m: float = HULL_LENGTH_M,
+                n_stations: int = HULL_STATIONS) -> np.ndarray:
     """Packed float parameter vector for :func:`rhs_nb`, shape (N_P,).
 
     Parameters
@@ -207,7 +289,11 @@ def pack_params(params: dict, *, current_ned=(0.0, 0.0, 0.0), thruster_lag: bool
         Water depth used by the wave kinematics, m.
     wave_point : str
         :data:`WAVE_AT_MEAN` (default) or :data:`WAVE_AT_BODY` (see :class:`VehicleModel`).
+    hull_length_m, n_stations : float, int
+        Hull over which the wave loads are integrated (:func:`hull_stations`; 1 station = a
+        point body at CO).
     """
+    xi, wst = hull_stations(hull_length_m, n_stations)
     if wave_point not in (WAVE_AT_MEAN, WAVE_AT_BODY):
         raise ValueError(f"wave_point: {wave_point!r} must be {WAVE_AT_MEAN!r} or {WAVE_AT_BODY!r}")
     p = make_params(params)
@@ -232,11 +318,14 @@ def pack_params(params: dict, *, current_ned=(0.0, 0.0, 0.0), thruster_lag: bool
     P[P_TMEAN] = mean_tau_s
     P[P_DEPTH] = depth_m
     P[P_WMODE] = 1.0 if wave_point == WAVE_AT_BODY else 0.0
+    P[P_NST] = len(xi)
+    P[P_XI:P_XI + len(xi)] = xi
+    P[P_WST:P_WST + len(xi)] = wst
     return P
 
 
 #: scratch floats needed by :func:`rhs_nb`
-N_WORK = 64
+N_WORK = 80
 
 #: :func:`core.fossen.wrap`, compiled from the same source for the RK4 step
 wrap_nb = njit(cache=True)(fossen.wrap)
@@ -261,6 +350,104 @@ def J1_into(phi, theta, psi, R):
     R[6] = -st
     R[7] = ct * sf
     R[8] = ct * cf
+
+
+@njit(cache=True)
+def hull_wave_load_nb(t, x, R, P, Wv, tw, ufb, wk):
+    """Wave and current load of :func:`strip_wave_load`, compiled: the kinematics at every hull
+    station (docs/VEHICLE.md §5), written to ``tw`` (6,) N, N m and ``ufb`` (3,) m/s.
+
+    Station j sits xi_j from the kinematics point (the filtered mean position, or the body
+    with ``wave_point="body"``) along the heading, level, and moves with it plus
+    xi_j psi_dot (-sin psi, cos psi, 0) (the hull's turn), which enters the convective term. Calm water: one station at CO
+    (a uniform current loads no moment). ``R`` row-major J1 (9,), ``wk`` scratch (>= 24,).
+    """
+    for i in range(6):
+        tw[i] = 0.0
+    for i in range(3):
+        ufb[i] = 0.0
+    uw = wk[0:3]
+    aw = wk[3:6]
+    ac = wk[6:9]
+    uf = wk[9:12]
+    ab = wk[12:15]
+    abm = wk[15:18]
+    ub = wk[18:21]
+    F = wk[21:24]
+    for i in range(3):
+        uw[i] = 0.0
+        aw[i] = 0.0
+        ac[i] = 0.0
+        abm[i] = 0.0
+    waves = Wv.shape[0] > 0
+    nst = int(P[P_NST]) if waves else 1
+    p_ = x[NU + 3]
+    q_ = x[NU + 4]
+    r_ = x[NU + 5]
+    if P[P_WMODE] < 0.5:
+        # the evaluation point moves with the filter: d/dt u_w(p_m(t), t) = a_w + (p_m_dot . grad) u_w
+        Tm = P[P_TMEAN]
+        b0, b1, b2 = x[PMEAN], x[PMEAN + 1], x[PMEAN + 2]
+        v0, v1, v2 = (x[0] - b0) / Tm, (x[1] - b1) / Tm, (x[2] - b2) / Tm
+    else:
+        # at the body, derivative along its path p_dot = R nu_1 (for a body riding the
+        # flow this is the material derivative du/dt + (u . grad) u)
+        b0, b1, b2 = x[0], x[1], x[2]
+        v0 = R[0] * x[NU] + R[1] * x[NU + 1] + R[2] * x[NU + 2]
+        v1 = R[3] * x[NU] + R[4] * x[NU + 1] + R[5] * x[NU + 2]
+        v2 = R[6] * x[NU] + R[7] * x[NU + 1] + R[8] * x[NU + 2]
+    # stations lie along the heading in the horizontal plane (linear theory: not moved up and
+    # down by pitch, whose second-order sampling would drive a spurious mean force); a
+    # station's offset per metre of xi and its velocity per metre, psi_dot (-sin psi, cos psi)
+    cpsi = math.cos(x[5])
+    spsi = math.sin(x[5])
+    psid = (math.sin(x[3]) * q_ + math.cos(x[3]) * r_) / math.cos(x[4])
+    e0, e1, e2 = cpsi, spsi, 0.0
+    d0, d1, d2 = -spsi * psid, cpsi * psid, 0.0
+    rhoV = P[P_RHOV]
+    for j in range(nst):
+        if waves:
+            xi = P[P_XI + j]
+            wj = P[P_WST + j]
+            wave_kinematics_moving_nb(t, b0 + xi * e0, b1 + xi * e1, b2 + xi * e2,
+                                      v0 + xi * d0, v1 + xi * d1, v2 + xi * d2,
+                                      Wv, P[P_DEPTH], uw, aw, ac)
+        else:
+            xi = 0.0
+            wj = 1.0
+        for i in range(3):
+            uf[i] = P[P_VC + i] + uw[i]
+            aw[i] += ac[i]
+        for i in range(3):   # R^T u_f, R^T a_w
+            s1 = 0.0
+            s2 = 0.0
+            for k in range(3):
+                s1 += R[3 * k + i] * uf[k]
+                s2 += R[3 * k + i] * aw[k]
+            ub[i] = s1
+            ab[i] = s2
+        # Froude-Krylov rho V R^T a_w and added mass M_A,11 d/dt(R^T u_f), with
+        # d/dt (R^T u_f) = R^T a_w - omega x R^T u_f (the omega x term makes M_A act on
+        # nu_r_dot exactly, Fossen 10.3)
+        a0 = ab[0] - (q_ * ub[2] - r_ * ub[1])
+        a1 = ab[1] - (r_ * ub[0] - p_ * ub[2])
+        a2 = ab[2] - (p_ * ub[1] - q_ * ub[0])
+        for i in range(3):
+            F[i] = rhoV * ab[i] + (P[P_MA + 6 * i] * a0 + P[P_MA + 6 * i + 1] * a1
+                                   + P[P_MA + 6 * i + 2] * a2)
+        for i in range(3):
+            tw[i] += wj * F[i]
+            ufb[i] += wj * ub[i]
+            abm[i] += wj * ab[i]
+        # r_j x F_j with r_j = (xi, 0, 0): pitch -xi F_z, yaw xi F_y
+        tw[4] += -wj * xi * F[2]
+        tw[5] += wj * xi * F[1]
+    rb0 = P[P_RB]
+    rb1 = P[P_RB + 1]
+    rb2 = P[P_RB + 2]
+    tw[3] += rhoV * (rb1 * abm[2] - rb2 * abm[1])
+    tw[4] += rhoV * (rb2 * abm[0] - rb0 * abm[2])
+    tw[5] += rhoV * (rb0 * abm[1] - rb1 * abm[0])
 
 
 @njit(cache=True)
@@ -294,53 +481,18 @@ def rhs_nb(t, x, tau6, P, Wv, dx, wk):
     R = wk[0:9]  # row-major J1(eta2), eq. 2
     J1_into(phi, th, x[5], R)
 
-    # fluid velocity (current + waves) and wave acceleration, NED, at the mean position
-    uf = wk[9:12]
-    aw = wk[12:15]
-    uw = wk[15:18]
-    ac = wk[45:48]
-    Tm = P[P_TMEAN]
-    for i in range(3):
-        uf[i] = P[P_VC + i]
-        aw[i] = 0.0
-    if Wv.shape[0] > 0:
-        if P[P_WMODE] < 0.5:
-            # the evaluation point moves with the filter: d/dt u_w(p_m(t), t) = a_w + (p_m_dot . grad) u_w
-            wave_kinematics_moving_nb(t, x[PMEAN], x[PMEAN + 1], x[PMEAN + 2],
-                                      (x[0] - x[PMEAN]) / Tm, (x[1] - x[PMEAN + 1]) / Tm,
-                                      (x[2] - x[PMEAN + 2]) / Tm, Wv, P[P_DEPTH], uw, aw, ac)
-        else:
-            # at the body, derivative along its path p_dot = R nu_1 (for a body riding the
-            # flow this is the material derivative du/dt + (u . grad) u)
-            pd0 = R[0] * x[NU] + R[1] * x[NU + 1] + R[2] * x[NU + 2]
-            pd1 = R[3] * x[NU] + R[4] * x[NU + 1] + R[5] * x[NU + 2]
-            pd2 = R[6] * x[NU] + R[7] * x[NU + 1] + R[8] * x[NU + 2]
-            wave_kinematics_moving_nb(t, x[0], x[1], x[2], pd0, pd1, pd2, Wv, P[P_DEPTH],
-                                      uw, aw, ac)
-        for i in range(3):
-            uf[i] += uw[i]
-            aw[i] += ac[i]
+    # wave and current load summed over the hull stations, and the hull-averaged fluid
+    # velocity in {b} (docs/VEHICLE.md §5)
+    tw = wk[48:54]
+    ufb = wk[39:42]
+    hull_wave_load_nb(t, x, R, P, Wv, tw, ufb, wk[54:78])
 
     nu = x[NU:NU + 6]
     nur = wk[18:24]
     for i in range(6):
         nur[i] = nu[i]
-    ab = wk[24:27]  # R^T a_w
-    ufb = wk[39:42]  # R^T u_f
     for i in range(3):
-        s1 = 0.0
-        s2 = 0.0
-        for j in range(3):
-            s1 += R[3 * j + i] * uf[j]
-            s2 += R[3 * j + i] * aw[j]
-        nur[i] -= s1
-        ufb[i] = s1
-        ab[i] = s2
-    # d/dt (R^T u_f) = R^T a_w - omega x R^T u_f: the fluid acceleration seen in {b}
-    afb = wk[42:45]
-    afb[0] = ab[0] - (nu[4] * ufb[2] - nu[5] * ufb[1])
-    afb[1] = ab[1] - (nu[5] * ufb[0] - nu[3] * ufb[2])
-    afb[2] = ab[2] - (nu[3] * ufb[1] - nu[4] * ufb[0])
+        nur[i] -= ufb[i]
 
     f = wk[27:33]
     # generalised force: command (through the lag) ...
@@ -355,21 +507,9 @@ def rhs_nb(t, x, tau6, P, Wv, dx, wk):
     else:
         for j in range(4):
             dx[THR + j] = 0.0
-
-    # ... plus the fluid: Froude-Krylov rho V R^T a_w and added mass M_A,11 d/dt(R^T u_f)
-    # (docs/VEHICLE.md §5; the omega x term makes M_A act on nu_r_dot exactly, Fossen 10.3)
-    rhoV = P[P_RHOV]
-    for i in range(3):
-        s = rhoV * ab[i]
-        for j in range(3):
-            s += P[P_MA + 6 * i + j] * afb[j]
-        f[i] += s
-    rb0 = P[P_RB]
-    rb1 = P[P_RB + 1]
-    rb2 = P[P_RB + 2]
-    f[3] += rhoV * (rb1 * ab[2] - rb2 * ab[1])
-    f[4] += rhoV * (rb2 * ab[0] - rb0 * ab[2])
-    f[5] += rhoV * (rb0 * ab[1] - rb1 * ab[0])
+    # ... plus the fluid
+    for i in range(6):
+        f[i] += tw[i]
 
     # minus C_RB(nu) nu and C_A(nu_r) nu_r (m2c rule: C v = [v2 x a1; v1 x a1 + v2 x a2])
     a1 = wk[33:36]
@@ -397,6 +537,9 @@ def rhs_nb(t, x, tau6, P, Wv, dx, wk):
         f[i] -= (P[P_DL + i] + P[P_DQ + i] * abs(nur[i])) * nur[i]
 
     # minus g(eta), Fossen eq. 4.6
+    rb0 = P[P_RB]
+    rb1 = P[P_RB + 1]
+    rb2 = P[P_RB + 2]
     W = P[P_W]
     B = P[P_B]
     xg = P[P_RG]
@@ -425,6 +568,7 @@ def rhs_nb(t, x, tau6, P, Wv, dx, wk):
     dx[5] = (sf * nu[4] + cf * nu[5]) / ct
 
     # mean position low-pass
+    Tm = P[P_TMEAN]
     for i in range(3):
         dx[PMEAN + i] = (x[i] - x[PMEAN + i]) / Tm
 
@@ -549,12 +693,17 @@ class VehicleModel:
         Where the wave kinematics are taken: ``"mean"`` (default; the low-pass filtered
         position, linear orbit without drift) or ``"body"`` (the instantaneous position with
         the derivative along the body's path; adds the second-order Stokes drift).
+    hull_length_m, n_stations : float, int
+        The wave loads are summed over ``n_stations`` Gauss-Legendre stations along a hull of
+        this length centred on CO (:func:`hull_stations`, docs/VEHICLE.md §5): waves from an
+        angle then load a sway force and a yaw moment. ``n_stations=1``: a point body at CO.
     """
 
     def __init__(self, params: dict, eta0=None, nu0=None, dt: float | None = None, *,
                  thruster_lag: bool = True, current_ned=(0.0, 0.0, 0.0),
                  waves: WaveComponents | None = None, mean_tau_s: float = MEAN_POSITION_TAU_S,
-                 wave_point: str = WAVE_AT_MEAN):
+                 wave_point: str = WAVE_AT_MEAN, hull_length_m: float = HULL_LENGTH_M,
+                 n_stations: int = HULL_STATIONS):
         self.params = make_params(params)
         self.dt_ms = dt_to_ms(dt)
         self.dt = self.dt_ms / 1000.0
@@ -563,7 +712,8 @@ class VehicleModel:
         self._buf = np.zeros(N_BUF)
         self._buf[B_P:B_P + N_P] = pack_params(self.params, current_ned=current_ned,
                                                thruster_lag=thruster_lag, mean_tau_s=mean_tau_s,
-                                               depth_m=waves.depth_m, wave_point=wave_point)
+                                               depth_m=waves.depth_m, wave_point=wave_point,
+                                               hull_length_m=hull_length_m, n_stations=n_stations)
         self._buf[B_DTMS] = self.dt_ms
         #: views into the flat buffer: state (19,), held command (6,), packed parameters
         self.x = self._buf[B_X:B_X + N_STATE]
@@ -613,6 +763,22 @@ class VehicleModel:
         dx = np.empty(N_STATE)
         rhs_nb(self.t, self.x, self.tau6, self.P, self.Wv, dx, np.empty(N_WORK))
         return dx
+
+    def wave_load(self) -> tuple[np.ndarray, np.ndarray]:
+        """Wave and current load at the current time and state (:func:`hull_wave_load_nb`).
+
+        Returns
+        -------
+        tau_wave : ndarray, shape (6,)
+            X, Y, Z, K, M, N at CO, body frame, N and N m.
+        u_fb : ndarray, shape (3,)
+            Hull-averaged fluid velocity in {b}, m/s.
+        """
+        R = np.empty(9)
+        J1_into(self.x[3], self.x[4], self.x[5], R)
+        tw, ufb = np.empty(6), np.empty(3)
+        hull_wave_load_nb(self.t, self.x, R, self.P, self.Wv, tw, ufb, np.empty(24))
+        return tw, ufb
 
     def reset_thrust(self) -> None:
         """Zero the command and the produced thrust (the lag states) at once."""

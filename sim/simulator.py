@@ -31,7 +31,7 @@ import numpy as np
 
 from core.fossen import SONAR_LEVER_ARM
 from core.messages import SonarFrame, WallTruth
-from sim.dynamics import ACTUATED, VehicleModel, J1
+from sim.dynamics import ACTUATED, HULL_STATIONS, VehicleModel, J1
 from sim.params import make_params
 from sim.waves import WaveComponents
 from sim.world import World
@@ -125,13 +125,19 @@ class Simulator:
         the product).
     hull_length_m : float or None
         If set, wave kinematics are averaged over this hull length (sin(kL/2)/(kL/2) per
-        component, :meth:`sim.waves.WaveComponents.averaged_over`); None: a point body.
+        component, :meth:`sim.waves.WaveComponents.averaged_over`), on top of the hull
+        stations; normally None (the stations already integrate the loads over the hull).
+    hull_stations : int
+        Stations along the 0.7 m hull over which the wave loads are summed (strip theory,
+        :func:`sim.dynamics.hull_stations`, docs/VEHICLE.md §5): waves from an angle load a sway
+        force and a yaw moment. 1: a point body at CO (no wave moment).
     """
 
     def __init__(self, params: dict, world: World, eta0, nu0, seed: int,
                  sensors_config: Any = None, sonar_config: Any = None, dt: float | None = None,
                  thruster_lag: bool = True, lever_arm=SONAR_LEVER_ARM, wave_point: str = "mean",
-                 thrusters: ThrusterShape | None = None, hull_length_m: float | None = None):
+                 thrusters: ThrusterShape | None = None, hull_length_m: float | None = None,
+                 hull_stations: int = HULL_STATIONS):
         if not isinstance(world, World):
             raise ValueError(f"world: expected sim.world.World, got {type(world).__name__}")
         if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
@@ -160,7 +166,7 @@ class Simulator:
         self._model = VehicleModel(self.params, _vec("eta0", eta0, 6), _vec("nu0", nu0, 6), dt,
                                    thruster_lag=thruster_lag,
                                    current_ned=world.current.velocity_ned(), waves=comps,
-                                   wave_point=wave_point)
+                                   wave_point=wave_point, n_stations=hull_stations)
         self.dt = self._model.dt
         self.dt_ms = self._model.dt_ms
         self._tau_max = np.asarray(self.params["tau_max"], dtype=float)

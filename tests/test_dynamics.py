@@ -149,25 +149,106 @@ def test_wrap_maps_angles_to_minus_pi_pi_and_its_compiled_copy_is_equal():
     assert [dyn.wrap_nb(float(x)) for x in a] == [wrap(float(x)) for x in a]
 
 
-def test_numba_rhs_matches_readable_blocks_with_current_and_waves():
+def _station_kinematics(wave, t, x, xi):
+    """Wave velocity and acceleration (+ convective term) at hull stations xi of state x whose
+    mean position is its position: station j level at p + xi_j (cos psi, sin psi, 0), moving
+    with xi_j psi_dot (-sin psi, cos psi, 0)."""
+    from sim.waves import wave_kinematics_moving_nb
+    psi = x[5]
+    psi_dot = (dyn.J2(x[3:6]) @ x[9:12])[2]
+    u_w, a_w = np.zeros((len(xi), 3)), np.zeros((len(xi), 3))
+    for j, x_j in enumerate(xi):
+        p = x[0:3] + x_j * np.array([math.cos(psi), math.sin(psi), 0.0])
+        v = x_j * psi_dot * np.array([-math.sin(psi), math.cos(psi), 0.0])
+        u, a, ac = np.zeros(3), np.zeros(3), np.zeros(3)
+        wave_kinematics_moving_nb(t, *p, *v, wave.table(), wave.depth_m, u, a, ac)
+        u_w[j], a_w[j] = u, a + ac
+    return u_w, a_w
+
+
+@pytest.mark.parametrize("n_stations", [1, 5])
+def test_numba_rhs_matches_readable_blocks_with_current_and_waves(n_stations):
     p = make_params({"buoy_excess_N": 1.5, "r_bb": (0.01, -0.02, 0.0)})
     wave = RegularWave(0.15, 1.5, 30.0).realise()
     current = np.array([0.1, -0.05, 0.0])
-    P = dyn.pack_params(p, current_ned=current, thruster_lag=False, depth_m=wave.depth_m)
+    P = dyn.pack_params(p, current_ned=current, thruster_lag=False, depth_m=wave.depth_m,
+                        n_stations=n_stations)
+    stations = dyn.hull_stations(dyn.HULL_LENGTH_M, n_stations)
     rng = np.random.default_rng(7)
     for _ in range(10):
         x = np.zeros(dyn.N_STATE)
         x[:6] = rng.normal(scale=[1, 1, 0.5, 0.2, 0.2, 2.0]) + [0, 0, 1.0, 0, 0, 0]
         x[6:12] = rng.normal(scale=[0.3, 0.3, 0.2, 0.2, 0.2, 0.3])
-        x[16:19] = x[0:3]  # mean position = position: no convective term
+        x[16:19] = x[0:3]  # mean position = position: the mean point does not move
         tau = rng.normal(scale=[20, 10, 10, 1, 1, 4])
         t = float(rng.uniform(0, 100))
         dx = np.empty(dyn.N_STATE)
         dyn.rhs_nb(t, x, tau, P, wave.table(), dx, np.empty(dyn.N_WORK))
-        u_w, a_w = wave.kinematics(t, *x[0:3])
-        eta_dot, nu_dot = dyn.rhs_numpy(p, x[:6], x[6:12], tau, u_f=current + u_w, a_w=a_w)
+        u_w, a_w = _station_kinematics(wave, t, x, stations[0])
+        eta_dot, nu_dot = dyn.rhs_numpy(p, x[:6], x[6:12], tau, u_f=current + u_w, a_w=a_w,
+                                        stations=stations)
         assert np.allclose(dx[:6], eta_dot, rtol=1e-12, atol=1e-12)
         assert np.allclose(dx[6:12], nu_dot, rtol=1e-10, atol=1e-12)
+
+
+@pytest.mark.parametrize("rel_deg", [45.0, 30.0, -60.0, 90.0, 0.0])
+def test_wave_yaw_moment_and_sway_force_equal_the_strip_integral_by_hand(rel_deg):
+    """A regular wave at rel_deg off the bow of a vehicle at rest: the strip integral of
+    (rho V + Yvd) / L * a_y(xi) over the 0.7 m hull, done by hand, is the model's N and Y.
+
+    a_y(xi) = a omega^2 ch(z) sin(alpha) sin(c + kappa xi), kappa = k cos(alpha), c the phase at
+    CO, so that  Y = m' a omega^2 ch sin(alpha) sin(c) L sinc, and
+    N = m'/L a omega^2 ch sin(alpha) cos(c) 2 (sin(kappa L/2)/kappa^2 - (L/2) cos(kappa L/2)/kappa).
+    """
+    wave = RegularWave(0.15, 1.5, 20.0 + rel_deg, phase_rad=0.4)
+    comps = wave.realise()
+    psi, z, t, L = math.radians(20.0), 0.75, 1.3, dyn.HULL_LENGTH_M
+    model = dyn.VehicleModel(DEFAULT_PARAMS, eta0=[-2.0, 1.0, z, 0.0, 0.0, psi], waves=comps)
+    model.t  # noqa: B018 - at t = 0; move the clock to t by hand
+    model.k = int(round(t / model.dt))
+    tau_wave, _ = model.wave_load()
+    a, om, k = comps.amp[0], comps.omega[0], comps.k[0]
+    h = comps.depth_m
+    ch = math.cosh(k * (h - z)) / math.sinh(k * h)
+    alpha = math.radians(rel_deg)
+    beta = math.radians(20.0 + rel_deg)
+    c = k * (-2.0 * math.cos(beta) + 1.0 * math.sin(beta)) - om * t + 0.4
+    p = DEFAULT_PARAMS
+    m_strip = (p["m"] + p["Yvd"]) / L          # rho V = m (neutral), kg/m
+    amp = a * om * om * ch * math.sin(alpha)
+    kap = k * math.cos(alpha)
+    if abs(kap) > 1e-12:
+        I1 = 2.0 * (math.sin(kap * L / 2) / kap ** 2 - (L / 2) * math.cos(kap * L / 2) / kap)
+        sinc = math.sin(kap * L / 2) / (kap * L / 2)
+    else:
+        I1, sinc = 0.0, 1.0
+    N_hand = m_strip * amp * math.cos(c) * I1
+    Y_hand = m_strip * L * amp * math.sin(c) * sinc
+    print(f"rel {rel_deg:+.0f} deg: N model {tau_wave[5]:+.5f} hand {N_hand:+.5f} N m, "
+          f"Y model {tau_wave[1]:+.4f} hand {Y_hand:+.4f} N")
+    assert tau_wave[5] == pytest.approx(N_hand, rel=1e-6, abs=1e-9)
+    assert tau_wave[1] == pytest.approx(Y_hand, rel=1e-6, abs=1e-9)
+    if rel_deg == 45.0:   # the order of magnitude docs/VEHICLE.md §5 quotes
+        assert 0.5 < abs(N_hand) / abs(math.cos(c)) < 1.5
+
+
+def test_waves_from_an_angle_turn_a_free_vehicle_and_head_on_waves_do_not():
+    """Peak-to-peak yaw at the wave period of a free vehicle under the medium preset, over the
+    3 s after 17 s (the start transient gone): about 2.2 deg from 45 deg, none head-on or as
+    a point body (only the start's slow Munk-moment drift, not at the wave period)."""
+    def yaw_swing(direction_deg, n_stations=dyn.HULL_STATIONS):
+        m = dyn.VehicleModel(DEFAULT_PARAMS, eta0=[0, 0, 0.75, 0, 0, 0], thruster_lag=False,
+                             waves=RegularWave(0.15, 1.5, direction_deg).realise(),
+                             n_stations=n_stations)
+        m.step(1700)
+        psi = []
+        for _ in range(300):
+            m.step(1)
+            psi.append(m.x[5])
+        return math.degrees(np.ptp(psi))
+    assert 1.5 < yaw_swing(45.0) < 3.0
+    assert yaw_swing(0.0) < 1e-6                   # head-on: no moment by symmetry
+    assert yaw_swing(45.0, n_stations=1) < 0.05    # the point body at CO: no wave moment
 
 
 # ---------------------------------------------------------------- reference run
@@ -283,8 +364,11 @@ def test_current_drifts_an_unpowered_vehicle_to_current_speed():
     assert m.x[1] > 4.0
 
 
-def test_free_neutral_body_rides_medium_wave_orbit_at_0p75m_without_sinking():
-    """docs/VEHICLE.md §5: x and z amplitude 0.0196 m at 0.75 m, no spurious sinking (80 s)."""
+@pytest.mark.parametrize("n_stations", [1, dyn.HULL_STATIONS])
+def test_free_neutral_body_rides_medium_wave_orbit_at_0p75m_without_sinking(n_stations):
+    """docs/VEHICLE.md §5: x and z amplitude 0.0196 m at 0.75 m, no spurious sinking (80 s).
+    The point body (1 station) rides the particle orbit; the 0.7 m hull (5 stations) the
+    hull-averaged one, heave scaled by sin(kL/2) / (kL/2) = 0.935, surge less (pitch coupling)."""
     wave = medium().realise()
     a, k, om, h = wave.amp[0], wave.k[0], wave.omega[0], wave.depth_m
     z0 = 0.75
@@ -294,8 +378,12 @@ def test_free_neutral_body_rides_medium_wave_orbit_at_0p75m_without_sinking():
     # start on the orbit: at t = 0 the particle is at the top (z' = -a fs), moving forward
     u0, _ = wave.kinematics(0.0, 0.0, 0.0, z0)
     m = dyn.VehicleModel(DEFAULT_PARAMS, eta0=[0, 0, z0 - a * fs, 0, 0, 0],
-                         nu0=[u0[0], u0[1], u0[2], 0, 0, 0], waves=wave, thruster_lag=False)
+                         nu0=[u0[0], u0[1], u0[2], 0, 0, 0], waves=wave, thruster_lag=False,
+                         n_stations=n_stations)
     m.x[dyn.PMEAN + 2] = z0
+    hull = 1.0
+    if n_stations > 1:
+        hull = math.sin(k * dyn.HULL_LENGTH_M / 2) / (k * dyn.HULL_LENGTH_M / 2)
     n = 8000
     T, X = np.empty(n), np.empty((n, 3))
     for i in range(n):
@@ -309,8 +397,11 @@ def test_free_neutral_body_rides_medium_wave_orbit_at_0p75m_without_sinking():
     amp_x, amp_z = math.hypot(cx[0], cx[1]), math.hypot(cz[0], cz[1])
     print(f"orbit amplitudes x {amp_x:.5f} m, z {amp_z:.5f} m (theory {a * fc:.5f}, {a * fs:.5f});"
           f" mean depth {cz[2] + cz[3] * 50:.4f} m, drift x {cx[3] * 1e3:.3f} z {cz[3] * 1e3:.3f} mm/s")
-    assert amp_z == pytest.approx(a * fs, rel=0.01)
-    assert amp_x == pytest.approx(a * fc, rel=0.04)  # CG below CB: pitch coupling adds ~2 %
+    assert amp_z == pytest.approx(a * fs * hull, rel=0.01)
+    if n_stations == 1:
+        assert amp_x == pytest.approx(a * fc, rel=0.04)  # CG below CB: pitch coupling adds ~2 %
+    else:
+        assert 0.8 * a * fc < amp_x < a * fc * hull
     assert abs(X[-800:, 2].mean() - z0) < 0.01  # no sinking (kinematics at the body: +0.68 m)
     assert abs(cz[3]) < 1e-4 and abs(cx[3]) < 1e-4  # m/s
 
@@ -340,15 +431,17 @@ def test_yaw_stays_wrapped_while_spinning():
 
 def test_kinematics_at_the_body_adds_stokes_drift_of_linear_theory():
     """docs/VEHICLE.md §5 option: at the body with the material derivative: Stokes drift
-    a^2 omega k e^(-2kz) = 2.9 mm/s at 0.75 m; the default (mean position) has none."""
+    a^2 omega k e^(-2kz) = 2.9 mm/s at 0.75 m; the default (mean position) has none. A
+    particle's theory: the point body (one station); the hull's mean-position default too."""
     wave = medium().realise()
     a, k, om, h, z0 = wave.amp[0], wave.k[0], wave.omega[0], wave.depth_m, 0.75
     fs = math.sinh(k * (h - z0)) / math.sinh(k * h)
     u0, _ = wave.kinematics(0.0, 0.0, 0.0, z0)
     drift = {}
-    for mode in ("mean", "body"):
+    for mode, n_st in (("mean", 1), ("body", 1), ("hull", dyn.HULL_STATIONS)):
         m = dyn.VehicleModel(DEFAULT_PARAMS, eta0=[0, 0, z0 - a * fs, 0, 0, 0], nu0=[*u0, 0, 0, 0],
-                             waves=wave, thruster_lag=False, wave_point=mode)
+                             waves=wave, thruster_lag=False, wave_point="body" if mode == "body" else "mean",
+                             n_stations=n_st)
         x = []
         for _ in range(8000):
             m.step()
@@ -360,6 +453,7 @@ def test_kinematics_at_the_body_adds_stokes_drift_of_linear_theory():
     assert stokes == pytest.approx(2.9e-3, abs=0.05e-3)
     assert drift["body"] == pytest.approx(stokes, rel=0.1)
     assert abs(drift["mean"]) < 0.05 * stokes
+    assert abs(drift["hull"]) < 0.05 * stokes
     with pytest.raises(ValueError, match="wave_point"):
         dyn.VehicleModel(DEFAULT_PARAMS, waves=wave, wave_point="surface")
 
