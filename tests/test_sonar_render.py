@@ -322,16 +322,37 @@ def _texture(a: np.ndarray) -> tuple[float, float, float, float]:
 
 
 def test_background_texture_resembles_the_real_oculus_ping(data_dir):
+    """Level, contrast and speckle correlation of the far-field background, simulated against
+    the real Oculus ping: neighbouring bins correlate 0.26 along range (speckle_range_mix) and
+    0.66 across beams (the beam overlap), each matched within 0.05."""
     real, res = _real_oculus_ping(data_dir)
     rm, rcv, rb1, rr1 = _texture(real[int(1.5 / res): int(1.95 / res), 60:196])   # far field
     cfg = quiet(range_start=0.0, range_max=2.0, bin_m=res)
     f = SonarRenderer(cfg, np.random.default_rng(17)).render(0.0, pose(), World(walls=(Wall((30.0, 0.0), 0.0),)))
     sm, scv, sb1, sr1 = _texture(f.image[int(1.0 / res): int(1.95 / res), 60:196])
-    # real: mean 57, CV 0.32, beam-lag-1 correlation 0.66, range-lag-1 0.26
+    print(f"\nreal ping: mean {rm:.1f} CV {rcv:.3f} beam-lag-1 {rb1:.3f} range-lag-1 {rr1:.3f}"
+          f"\nsimulated: mean {sm:.1f} CV {scv:.3f} beam-lag-1 {sb1:.3f} range-lag-1 {sr1:.3f}")
     assert abs(sm - rm) < 20, (sm, rm)
     assert abs(scv - rcv) < 0.15, (scv, rcv)
-    assert abs(sb1 - rb1) < 0.15, (sb1, rb1)
-    assert sr1 < 0.4 and rr1 < 0.4
+    assert abs(sb1 - rb1) < 0.05, (sb1, rb1)
+    assert abs(sr1 - rr1) < 0.05, (sr1, rr1)
+    # independent range bins (the model before speckle_range_mix) miss the real correlation
+    f0 = SonarRenderer(quiet(range_start=0.0, range_max=2.0, bin_m=res, speckle_range_mix=0.0),
+                       np.random.default_rng(17)).render(0.0, pose(), World(walls=(Wall((30.0, 0.0), 0.0),)))
+    assert abs(_texture(f0.image[int(1.0 / res): int(1.95 / res), 60:196])[3]) < 0.05
+
+
+def test_speckle_keeps_unit_mean_with_the_range_correlation_of_its_two_tap_average():
+    from sim.sonar.speckle import speckle
+    m = 0.21
+    s = speckle(np.random.default_rng(3), 1, (4000, 64), m).astype(float)
+    z = s - s.mean()
+    assert s.mean() == pytest.approx(1.0, abs=0.01)
+    assert (z[1:] * z[:-1]).mean() / z.var() == pytest.approx(m * (1 - m) / ((1 - m) ** 2 + m ** 2), abs=0.01)
+    assert abs((z[:, 1:] * z[:, :-1]).mean() / z.var()) < 0.01        # beams independent
+    flat = speckle(np.random.default_rng(3), 1, 4000 * 64, m, stride=64).astype(float).reshape(4000, 64)
+    zf = flat - flat.mean()
+    assert (zf[1:] * zf[:-1]).mean() / zf.var() == pytest.approx(0.248, abs=0.01)   # a flat pool too
 
 
 # ------------------------------------------------------------------ validation
@@ -341,7 +362,7 @@ def test_background_texture_resembles_the_real_oculus_ping(data_dir):
     ("bin_m", 1e-5), ("rate_hz", 0.0), ("rate_hz", 31.0), ("latency_s", -0.1),
     ("speckle_looks", -1), ("background_level", 0.0), ("fish_probability", 1.5),
     ("db_max", -40.0), ("n_beams", 12.5), ("fov_deg", float("nan")), ("blur", 1),
-    ("tilt_deg", 95.0), ("cos_exponent", -1.0),
+    ("tilt_deg", 95.0), ("cos_exponent", -1.0), ("speckle_range_mix", 1.0), ("speckle_range_mix", -0.1),
 ])
 def test_bad_sonar_config_raises_value_error_naming_the_field(field, value):
     with pytest.raises(ValueError, match=field):

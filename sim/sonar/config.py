@@ -7,6 +7,7 @@ from dataclasses import dataclass, fields
 from typing import Any
 
 from core.validate import ParameterError, bounded, flag, integer, positive
+from sim.sonar.speckle import RANGE_MIX
 
 #: Most range bins a frame may have.
 MAX_BINS = 16384
@@ -37,6 +38,7 @@ _BOUNDS: dict[str, tuple[float, float, bool, bool, str]] = {
     "fish_probability": (0.0, 1.0, False, False, ""),
     "fish_level": (0.0, 100.0, False, False, ""),
     "sidelobe_level": (0.0, 1.0, False, False, ""),
+    "speckle_range_mix": (0.0, 1.0, False, True, ""),
     "db_min": (-200.0, 200.0, False, False, "dB"),
     "db_max": (-200.0, 200.0, False, False, "dB"),
 }
@@ -113,6 +115,11 @@ class SonarConfig:
         True: bins that hold a ray hit get fresh speckle every frame (up to ``2 n_rays``
         values) and all other bins take theirs from a pre-drawn pool at a random offset
         (fast); False: fresh speckle for every pixel (about 3x slower, for statistics).
+    speckle_range_mix : float
+        Weight in [0, 1) of the previous range bin's draw in each bin's speckle
+        (:mod:`sim.sonar.speckle`): 0.21 gives the real Oculus ping's neighbouring-bin
+        correlation (0.26 in the 8-bit image); 0: independent bins. The fresh speckle of the
+        bins that hold a ray hit stays independent.
     background_level : float
         Mean receiver-noise intensity (0.001, -30 dB re a square-on wall: with the default
         window about 45/255, like the far field of the real Oculus ping). Must be > 0.
@@ -159,6 +166,7 @@ class SonarConfig:
     surface_reflectivity: float = 0.5
     speckle_looks: int = 1
     speckle_pool: bool = True
+    speckle_range_mix: float = RANGE_MIX
     background_level: float = 0.001
     ringdown_level: float = 0.05
     ringdown_length: float = 0.35

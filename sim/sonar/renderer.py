@@ -82,7 +82,7 @@ class SonarRenderer:
         self._static_flat = self._static.reshape(-1)
         self._pool = None
         if cfg.speckle_pool and cfg.speckle_looks > 0:
-            self._pool = self._speckle(self._rng_speckle, 4 * nr * nb + 1)
+            self._pool = self._speckle(self._rng_speckle, 4 * nr * nb + 1, stride=nb)
 
     @property
     def rate_hz(self) -> float:
@@ -95,9 +95,11 @@ class SonarRenderer:
         return self.config.latency_s
 
     # ----------------------------------------------------------------- set-up
-    def _speckle(self, rng: np.random.Generator, n: int | tuple[int, ...]) -> np.ndarray:
-        """Unit-mean speckle of this config's looks (:func:`sim.sonar.speckle.speckle`)."""
-        return speckle(rng, self.config.speckle_looks, n)
+    def _speckle(self, rng: np.random.Generator, n: int | tuple[int, ...],
+                 stride: int | None = None) -> np.ndarray:
+        """Unit-mean speckle of this config's looks and range correlation
+        (:func:`sim.sonar.speckle.speckle`; ``stride`` = n_beams for a flat pool of frames)."""
+        return speckle(rng, self.config.speckle_looks, n, self.config.speckle_range_mix, stride)
 
     def _reference_peak(self, w: np.ndarray) -> float:
         """Mean (over sub-bin positions) peak bin of a square-on wall at reference_range."""
