@@ -18,6 +18,7 @@ tables or keys, and bad values, raise :class:`ScenarioError` naming the file, ta
             z = 0.2              # m, depth of CO at t = 0
 [model]     error = 0.2          # relative error of every term of the controller's model, [0, 0.9]
 [waves]     height_m = 0.15  period_s = 1.5  direction_deg = 0.0   # regular Airy; absent = calm
+            reflection = 0.0     # coefficient R of the start wall's reflection, [0, 1] (docs/VEHICLE.md §5)
 [current]   speed_mps = 0.0  direction_deg = 0.0                   # NED, towards
 [sonar]     rate_hz = 2.0  range_m = 8.0  bin_m = 0.02
 [vehicle]   # any key of the reference parameter set (sim.params.DEFAULT_PARAMS); the TRUE
@@ -97,9 +98,12 @@ rate_hz = 2.0
 PAPER_WAVES = PAPER_CALM.replace("# Paper section III-A: no disturbances.",
                                  "# Paper section III-B: medium-height waves.") + """
 [waves]
+# the paper gives no direction: 15 deg off the wall normal (off the bow at the setpoint), so
+# that the strip loads turn the vehicle, reflected by the concrete wall (docs/VEHICLE.md §5)
 height_m = 0.15
 period_s = 1.5
-direction_deg = 0.0
+direction_deg = 15.0
+reflection = 0.9
 """
 
 BUILTINS = {"paper-calm": PAPER_CALM, "paper-waves": PAPER_WAVES}
@@ -141,7 +145,7 @@ _TABLES = {
     "gains": set(GAIN_BOUNDS),
     "initial": {"x", "psi_deg", "z"},
     "model": {"error"},
-    "waves": {"height_m", "period_s", "direction_deg"},
+    "waves": {"height_m", "period_s", "direction_deg", "reflection"},
     "current": {"speed_mps", "direction_deg"},
     "sonar": {"rate_hz", "range_m", "bin_m"},
     "vehicle": None,  # checked against sim.params
@@ -227,6 +231,7 @@ def parse_scenario(text: str, name: str, source: str) -> Scenario:
             "height_m": _num(source, "waves", "height_m", w.get("height_m", 0.15), 0.0, 1.0, True, "m"),
             "period_s": _num(source, "waves", "period_s", w.get("period_s", 1.5), 0.3, 30.0, unit="s"),
             "direction_deg": _num(source, "waves", "direction_deg", w.get("direction_deg", 0.0), -360.0, 360.0, unit="deg"),
+            "reflection": _num(source, "waves", "reflection", w.get("reflection", 0.0), 0.0, 1.0),
         }
     if "current" in data:
         c = data["current"]
@@ -328,6 +333,9 @@ def build(sc: Scenario, seed: int | None = None):
     if sc.waves is not None:
         from sim.waves import RegularWave
         waves = RegularWave(sc.waves["height_m"], sc.waves["period_s"], sc.waves["direction_deg"])
+        if sc.waves.get("reflection", 0.0) > 0.0:
+            from sim.waves import ReflectedSea
+            waves = ReflectedSea(waves, scenario_wall(), sc.waves["reflection"])
     current = Current(sc.current["speed_mps"], sc.current["direction_deg"]) if sc.current else Current()
     world = World((scenario_wall(),), FLOOR_DEPTH_M, current, waves)
     sim_seed = int(ss_sim.generate_state(1)[0])

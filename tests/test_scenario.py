@@ -22,8 +22,20 @@ def test_builtin_paper_calm_has_the_papers_figures():
 
 def test_builtin_paper_waves_adds_the_medium_waves():
     sc = load_scenario("paper-waves")
-    assert sc.waves == {"height_m": 0.15, "period_s": 1.5, "direction_deg": 0.0}
+    assert sc.waves == {"height_m": 0.15, "period_s": 1.5, "direction_deg": 15.0, "reflection": 0.9}
     assert sc.setpoint == load_scenario("paper-calm").setpoint
+
+
+def test_waves_reflection_is_the_start_walls_and_bounded_0_to_1(tmp_path):
+    from sim.scenario import ScenarioError, build
+    from sim.waves import ReflectedSea
+    sim, _, _ = build(load_scenario("paper-waves"), 1)
+    assert isinstance(sim.world.waves, ReflectedSea) and sim.world.waves.coefficient == 0.9
+    assert len(sim.wave_components.amp) == 2            # incident + reflected
+    p = tmp_path / "r.toml"
+    p.write_text("[waves]\nreflection = 1.5\n")
+    with pytest.raises(ScenarioError, match=r"\[waves\] reflection"):
+        load_scenario(p)
 
 
 def test_empty_file_takes_documented_defaults(tmp_path):
