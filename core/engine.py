@@ -76,7 +76,11 @@ WALL_END_ACTIONS = ("hold", "reverse", "turn")
 CORNER_ACTIONS = ("turn", "hold")
 FAILSAFE_ACTIONS = ("zero", "surface", "hold")
 CORNER_ANGLE_DEG = (60.0, 120.0)   # a second wall at this angle to the first is a corner
-CORNER_END_TOL_M = 0.5             # a corner must meet the wall's seen end within this
+CORNER_END_TOL_M = 0.5             # a corner lies within this of the wall's visible end
+CORNER_GAP_M = 0.5                 # and the new wall's returns start within this of it
+WALL_END_HOLD_INSIDE_M = 0.2       # WALL END holds the end this much inside the look-ahead
+END_SEEN_FIXES = 2                 # WALL END needs the end near in this many fixes in a row
+END_CLEAR_FIXES = 3                # WALL END is left after this many fixes without the end near
 CORNER_DONE_DEG = 5.0              # the turn is done when |psi - psi_d| is below this
 TOO_NEAR_HYSTERESIS_M = 0.2        # TOO NEAR is left beyond min_standoff_m + this
 WALL_END_HYSTERESIS_M = 0.5        # WALL END is left when the end is beyond lookahead + this
@@ -289,6 +293,9 @@ class Engine:
         """The corner, wall-end and lost-wall logic start over (arming does so)."""
         self._end_ahead: float | None = None        # m, visible end ahead (last accepted fix)
         self._corner: WallLine | None = None         # inner corner ahead (last accepted fix)
+        self._end_clear = 0                          # fixes in a row without the end near
+        self._end_near = 0                           # fixes in a row with the end near
+        self._candidate: WallLine | None = None      # a wall across the way ahead (any)
         self._lost_since: float | None = None
         self._lost_level = ""
         self._failsafe_action = "zero"
@@ -507,25 +514,36 @@ class Engine:
     def _read_situation(self, fix: WallFix) -> None:
         """From an accepted fix: the distance to the visible end ahead (None if the fan does
         not see past it) and an inner corner ahead: a second line at 60-120 deg closing an
-        inner corner on the side of travel, where the fan sees the wall end (within
-        ``CORNER_END_TOL_M`` of the corner)."""
+        inner corner on the side of travel, at the wall's visible extent (within
+        ``CORNER_END_TOL_M``), its own returns starting at the corner (within
+        ``CORNER_GAP_M``), and no nearer than the standoff."""
         side = self._travel()
-        self._end_ahead, self._corner = None, None
+        self._end_ahead, self._corner, self._candidate = None, None, None
+        self._end_clear += 1
         if side == 0:
+            self._end_near = 0
             return
         lo, hi = fix.extent
         if side > 0 and fix.end_seen[1] and math.isfinite(hi):
             self._end_ahead = float(hi)
         elif side < 0 and fix.end_seen[0] and math.isfinite(lo):
             self._end_ahead = float(-lo)
+        if (self._end_ahead is not None
+                and self._end_ahead <= self.config.wall_end_lookahead_m + WALL_END_HYSTERESIS_M):
+            self._end_clear = 0
+        look = self.config.wall_end_lookahead_m
+        self._end_near = self._end_near + 1 if (self._end_ahead is not None
+                                                and self._end_ahead <= look) else 0
         a0, a1 = (math.radians(a) for a in CORNER_ANGLE_DEG)
-        if self._end_ahead is None:
-            return
+        reach = hi if side > 0 else -lo
         for ln in fix.others:
             if (ln.inner_corner_side == side and a0 <= abs(ln.angle) <= a1
-                    and abs(side * ln.corner_s - self._end_ahead) <= CORNER_END_TOL_M):
-                self._corner = ln
-                break
+                    and math.isfinite(reach) and abs(side * ln.corner_s - reach) <= CORNER_END_TOL_M
+                    and ln.corner_gap_m <= CORNER_GAP_M):
+                if self._candidate is None or ln.x < self._candidate.x:
+                    self._candidate = ln        # a wall across the way
+                if self._corner is None and ln.x >= self.config.min_standoff_m:
+                    self._corner = ln           # ... that can be turned
 
     def _corner_to_turn(self) -> WallLine | None:
         """The inner corner to turn now: its wall within max(x_d, lookahead), turning wanted
@@ -675,7 +693,15 @@ class Engine:
                 self._set_mode(WALL_END, f"inner corner {self._corner.x:.2f} m ahead: holding "
                                          f"(corner_action hold)")
             return
-        if end is not None and end <= look and self.mode != WALL_END:
+        # a wall across the way that will be turned is not an end; one within the
+        # look-ahead that is not (yet) a corner to turn is
+        cand = self._candidate
+        turning = cfg.corner_action == "turn" and cand is not None and cand.x > look
+        if cand is not None and cand.x <= look and self.mode != WALL_END:
+            self._set_mode(WALL_END, f"wall across the way {cand.x:.2f} m ahead: holding")
+            return
+        if (end is not None and end <= look and self._end_near >= END_SEEN_FIXES
+                and self.mode != WALL_END and not turning):
             if cfg.wall_end_action == "reverse":
                 self.follower.setpoint = _replace(sp, ydot_d=-sp.ydot_d)
                 self._end_ahead = None
@@ -685,17 +711,18 @@ class Engine:
             self._set_mode(WALL_END, f"wall ends {end:.2f} m ahead (look-ahead {look:g} m): "
                                      f"holding x_d, psi_d, z_d")
             return
-        if self.mode == WALL_END and self._corner is None and (
-                self._travel() == 0 or end is None or end > look + WALL_END_HYSTERESIS_M):
-            if self._travel() != 0 and end is None and self.fusion.fix_age(self.t) < 1.0:
-                return  # the end is out of sight for a frame: keep holding
-            self._set_mode(SERVOING, "wall end no longer ahead")
+        if self.mode == WALL_END and self._corner is None and (cand is None or cand.x > look) and (
+                self._travel() == 0 or self._end_clear >= END_CLEAR_FIXES):
+            self._set_mode(SERVOING, "wall end no longer ahead" if self._travel() else
+                           "wall end: no along-wall motion wanted")
 
     def _control(self, est: Estimate) -> np.ndarray:
         if self.mode in WALL_MODES:
             sp = self.follower.setpoint
-            if self.mode in (WALL_END, TOO_NEAR):  # no along-wall motion
+            if self.mode == TOO_NEAR:  # no along-wall motion
                 self.follower.setpoint = _replace(sp, ydot_d=0.0)
+            elif self.mode == WALL_END:
+                self.follower.setpoint = _replace(sp, ydot_d=self._wall_end_speed())
             try:
                 out = self.follower.step(est.x, est.psi, est.z, est.phi, est.theta, est.u,
                                          est.v, est.w, est.r, dt=self.config.period_s)
@@ -714,6 +741,17 @@ class Engine:
         self.follower.reset_integral()  # disarmed or failsafe: integral action starts over
         self.tau_i = np.zeros(3)
         return np.zeros(4)
+
+    def _wall_end_speed(self) -> float:
+        """WALL END's along-wall speed, m/s: the visible end held ``WALL_END_HOLD_INSIDE_M``
+        inside the look-ahead, ``k_x (end - hold)`` towards it, no faster than |ydot_d|; 0
+        while the end is out of sight."""
+        end, side = self._end_ahead, self._travel()
+        if end is None or side == 0:
+            return 0.0
+        hold = self.config.wall_end_lookahead_m - WALL_END_HOLD_INSIDE_M
+        vmax = abs(self.follower.setpoint.ydot_d)
+        return side * min(vmax, max(-vmax, self.follower.gains.kx * (end - hold)))
 
     def _station_keep(self, est: Estimate, z_d: float | None = None) -> np.ndarray:
         """SEARCHING / LOST WALL (and FAILSAFE hold / surface): hold depth (heave rows of

@@ -24,24 +24,36 @@ tables or keys, and bad values, raise :class:`ScenarioError` naming the file, ta
 [vehicle]   # any key of the reference parameter set (sim.params.DEFAULT_PARAMS); the TRUE
             # vehicle only -- the controller's nominal model stays the reference set (+ error)
 [[schedule]] t_s = 60.0  x_d = 3.0   # timed changes of setpoint/gain keys
+[world]     kind = "wall"         # "wall" (one straight wall) or "tank" (rectangular)
+            length_m = 30.0       # wall: its length; tank: north-south, (0, 200] m
+            width_m = 8.0         # tank: east-west, (0, 200] m
+            depth_m = 4.0         # floor depth, (0.5, 100] m
+            start_wall = "north"  # tank: the wall the vehicle starts beside (north, east, south, west)
+            start_along_m = -3.0  # the start along that wall from its centre ({I} y), m
+            posts = [[-1.0, 2.0, 0.1]]   # vertical cylinders: NED x, y and radius, m
+[modes]     wall_end = "hold"  corner = "turn"  failsafe = "zero"   # core.engine.EngineConfig
+            wall_end_lookahead_m = 1.5  min_standoff_m = 1.0  lost_hold_s = 10.0  lost_failsafe_s = 30.0
+[run]       corner_settle_s = 40.0   # per-straight metrics start this long after each corner
 ```
 
-The world is a straight wall facing north (normal 0 deg) through the origin, 30 m long, in a
-4 m deep tank; the vehicle starts 3 m to the port end of the wall's centre, so at the paper's
-start (4 m away, 25 deg off) the wall fills part of the 120 deg fan.
+The default world is a straight wall facing north (normal 0 deg) through the origin, 30 m
+long, in a 4 m deep tank; the vehicle starts 3 m to the port end of the wall's centre, so at
+the paper's start (4 m away, 25 deg off) the wall fills part of the 120 deg fan. A tank is
+centred on the origin (:meth:`sim.world.World.tank`); the vehicle starts ``x`` from
+``start_wall`` at ``start_along_m`` from its centre, ``psi_deg`` off its normal.
 """
 from __future__ import annotations
 
 import math
 import tomllib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from core.control import GAIN_BOUNDS, SETPOINT_BOUNDS, Gains, NominalModel, Setpoint
-from core.validate import bounded, integer, number
+from core.validate import bounded, choice, integer, number
 
 LEVER_X = 0.35
 WALL_HALF_LENGTH_M = 15.0
@@ -106,7 +118,56 @@ direction_deg = 15.0
 reflection = 0.9
 """
 
-BUILTINS = {"paper-calm": PAPER_CALM, "paper-waves": PAPER_WAVES}
+# The issue's case, on purpose: one 30 m wall, x_d 3.0 then 2.5 m, ydot_d 0.05 m/s, light waves
+# and a 0.03 m/s current; the vehicle reaches the wall's end at about 418 s (WALL END).
+WALL_END = PAPER_CALM.replace("# Paper section III-A: no disturbances.",
+                              "# The wall ends: x_d 3.0 then 2.5 m, 0.05 m/s along a 30 m wall, light waves, current.") \
+    .replace("duration_s = 120.0", "duration_s = 560.0").replace("x_d = 2.5", "x_d = 3.0") \
+    .replace("ydot_d = 0.025", "ydot_d = 0.05") + """
+[waves]
+height_m = 0.05
+period_s = 1.5
+direction_deg = 0.0
+
+[current]
+speed_mps = 0.03
+direction_deg = 90.0
+
+[modes]
+wall_end = "hold"
+
+[[schedule]]
+t_s = 200.0
+x_d = 2.5
+"""
+
+# Once round a rectangular tank (16 m x 8 m x 4 m), the paper's setpoints and gains, corners
+# turned; the start is beside the west wall, 2 m north of its centre, so the first corner
+# (with the north wall) comes after the start's settle time.
+TANK_CIRCUIT = PAPER_CALM.replace("# Paper section III-A: no disturbances.",
+                                  "# Once round a 16 m x 8 m x 4 m tank, turning the corners.") \
+    .replace("duration_s = 120.0", "duration_s = 1150.0") \
+    .replace("settle_s = 40.0", "settle_s = 40.0\ncorner_settle_s = 40.0") + """
+[world]
+kind = "tank"
+length_m = 16.0
+width_m = 8.0
+depth_m = 4.0
+start_wall = "west"
+start_along_m = 2.0
+
+[modes]
+corner = "turn"
+"""
+
+BUILTINS = {"paper-calm": PAPER_CALM, "paper-waves": PAPER_WAVES, "wall-end": WALL_END,
+            "tank-circuit": TANK_CIRCUIT}
+WORLD_KINDS = ("wall", "tank")
+START_WALLS = ("north", "east", "south", "west")   # World.tank's wall order
+#: [modes] keys -> core.engine.EngineConfig fields
+MODE_KEYS = {"wall_end": "wall_end_action", "corner": "corner_action", "failsafe": "failsafe_action",
+             "wall_end_lookahead_m": "wall_end_lookahead_m", "min_standoff_m": "min_standoff_m",
+             "lost_hold_s": "lost_hold_s", "lost_failsafe_s": "lost_failsafe_s"}
 
 
 @dataclass(frozen=True, slots=True)
@@ -137,10 +198,14 @@ class Scenario:
     sonar: dict = field(default_factory=lambda: {"rate_hz": 2.0, "range_m": 8.0, "bin_m": 0.02})
     vehicle: dict = field(default_factory=dict)
     schedule: tuple[ScheduleItem, ...] = ()
+    world: dict = field(default_factory=lambda: {"kind": "wall", "length_m": 2 * WALL_HALF_LENGTH_M,
+                                                 "depth_m": FLOOR_DEPTH_M, "posts": ()})
+    modes: dict = field(default_factory=dict)
+    corner_settle_s: float = 40.0
 
 
 _TABLES = {
-    "run": {"duration_s", "seed", "settle_s"},
+    "run": {"duration_s", "seed", "settle_s", "corner_settle_s"},
     "setpoint": set(SETPOINT_BOUNDS),
     "gains": set(GAIN_BOUNDS),
     "initial": {"x", "psi_deg", "z"},
@@ -150,6 +215,8 @@ _TABLES = {
     "sonar": {"rate_hz", "range_m", "bin_m"},
     "vehicle": None,  # checked against sim.params
     "schedule": None,
+    "world": {"kind", "length_m", "width_m", "depth_m", "start_wall", "start_along_m", "posts"},
+    "modes": set(MODE_KEYS),
 }
 
 
@@ -203,6 +270,10 @@ def parse_scenario(text: str, name: str, source: str) -> Scenario:
     if settle >= dur:
         raise _err(source, "run", "settle_s", f"{settle:g} s must be less than duration_s {dur:g} s")
     kw["settle_s"] = settle
+    kw["corner_settle_s"] = _num(source, "run", "corner_settle_s", run.get("corner_settle_s", 40.0),
+                                 0.0, dur, unit="s")
+    kw["world"] = _parse_world(source, data.get("world", {}))
+    kw["modes"] = _parse_modes(source, data.get("modes", {}))
 
     sp = Setpoint()
     for k, v in data.get("setpoint", {}).items():
@@ -222,7 +293,7 @@ def parse_scenario(text: str, name: str, source: str) -> Scenario:
     ini = data.get("initial", {})
     kw["x0"] = _num(source, "initial", "x", ini.get("x", 4.0), 0.3, 50.0, unit="m")
     kw["psi0_deg"] = _num(source, "initial", "psi_deg", ini.get("psi_deg", 25.0), -80.0, 80.0, unit="deg")
-    kw["z0"] = _num(source, "initial", "z", ini.get("z", 0.2), 0.0, FLOOR_DEPTH_M - 0.3, unit="m")
+    kw["z0"] = _num(source, "initial", "z", ini.get("z", 0.2), 0.0, kw["world"]["depth_m"] - 0.3, unit="m")
     kw["model_error"] = _num(source, "model", "error", data.get("model", {}).get("error", 0.2), 0.0, 0.9)
 
     if "waves" in data:
@@ -280,6 +351,60 @@ def parse_scenario(text: str, name: str, source: str) -> Scenario:
     return Scenario(name=name, source=source, **kw)
 
 
+def _parse_world(source: str, w: dict) -> dict:
+    """The [world] table, validated (module docstring)."""
+    def txt(key: str, default: str, options: tuple) -> str:
+        try:
+            return choice(key, w.get(key, default), options)
+        except ValueError as exc:
+            raise _located(source, "world", exc) from None
+    kind = txt("kind", "wall", WORLD_KINDS)
+    out: dict = {"kind": kind}
+    if kind == "wall":
+        for k in ("width_m", "start_wall", "start_along_m"):
+            if k in w:
+                raise _err(source, "world", k, 'only for kind = "tank"')
+        out["length_m"] = _num(source, "world", "length_m", w.get("length_m", 2 * WALL_HALF_LENGTH_M),
+                               0.0, 1000.0, True, "m")
+    else:
+        out["length_m"] = _num(source, "world", "length_m", w.get("length_m", 16.0), 0.0, 200.0, True, "m")
+        out["width_m"] = _num(source, "world", "width_m", w.get("width_m", 8.0), 0.0, 200.0, True, "m")
+        out["start_wall"] = txt("start_wall", "north", START_WALLS)
+        out["start_along_m"] = _num(source, "world", "start_along_m", w.get("start_along_m", 0.0),
+                                    -100.0, 100.0, unit="m")
+    out["depth_m"] = _num(source, "world", "depth_m", w.get("depth_m", FLOOR_DEPTH_M), 0.5, 100.0, True, "m")
+    posts = w.get("posts", [])
+    if not isinstance(posts, list):
+        raise _err(source, "world", "posts", "must be an array of [x, y, radius] arrays (m)")
+    parsed = []
+    for i, post in enumerate(posts):
+        if not (isinstance(post, list) and len(post) == 3):
+            raise _err(source, "world", "posts", f"post #{i + 1}: expected [x, y, radius] (m), got {post!r}")
+        x = _num(source, "world", f"posts #{i + 1} x", post[0], -1000.0, 1000.0, unit="m")
+        y = _num(source, "world", f"posts #{i + 1} y", post[1], -1000.0, 1000.0, unit="m")
+        r = _num(source, "world", f"posts #{i + 1} radius", post[2], 0.0, 10.0, True, "m")
+        parsed.append((x, y, r))
+    out["posts"] = tuple(parsed)
+    return out
+
+
+def _parse_modes(source: str, m: dict) -> dict:
+    """The [modes] table as core.engine.EngineConfig keyword arguments; the engine's own
+    validators judge them (core.validate), the error names the table and key."""
+    from core.engine import EngineConfig
+    out = {MODE_KEYS[k]: v for k, v in m.items()}
+    try:
+        EngineConfig(**out)
+    except ValueError as exc:
+        inv = {v: k for k, v in MODE_KEYS.items()}
+        msg = str(exc)
+        for field_name, key in inv.items():
+            if msg.startswith(field_name + ":"):
+                msg = key + msg[len(field_name):]
+        raise ScenarioError(f"{source}: [modes] {msg}") from None
+    return out
+
+
 def load_scenario(name_or_path: str | Path) -> Scenario:
     """A built-in scenario by name (``paper-calm``, ``paper-waves``) or a TOML file."""
     key = str(name_or_path)
@@ -295,14 +420,38 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
     return parse_scenario(text, p.stem, str(p))
 
 
-def scenario_wall():
-    """The scenario world's wall: normal north through the origin, 30 m long."""
+def scenario_wall(sc: Scenario | None = None):
+    """The wall the scenario's vehicle starts beside: by default (a single wall) normal
+    north through the origin, 30 m long; in a tank its ``start_wall``."""
     from sim.world import Wall
-    return Wall((0.0, 0.0), 0.0, WALL_HALF_LENGTH_M)
+    if sc is None or sc.world["kind"] == "wall":
+        length = 2 * WALL_HALF_LENGTH_M if sc is None else sc.world["length_m"]
+        return Wall((0.0, 0.0), 0.0, length / 2.0)
+    return scenario_world(sc).walls[START_WALLS.index(sc.world["start_wall"])]
+
+
+def scenario_world(sc: Scenario, current=None, waves=None):
+    """The scenario's :class:`sim.world.World` (walls, floor, posts; current and waves given)."""
+    from sim.world import Current, Post, World
+    w = sc.world
+    posts = tuple(Post((x, y), r) for x, y, r in w.get("posts", ()))
+    current = current if current is not None else Current()
+    if w["kind"] == "tank":
+        return replace(World.tank(w["length_m"], w["width_m"], w["depth_m"], waves=waves,
+                                  current=current), posts=posts)
+    return World((scenario_wall(sc),), w["depth_m"], current, waves, posts)
 
 
 def initial_pose(sc: Scenario) -> np.ndarray:
-    """NED pose of CO (6,) such that the sonar is ``sc.x0`` from the wall at ``psi0``."""
+    """NED pose of CO (6,) such that the sonar is ``sc.x0`` from the start wall at ``psi0``
+    (a tank: ``start_along_m`` from the start wall's centre)."""
+    if sc.world["kind"] == "tank":
+        wall = scenario_wall(sc)
+        psi = math.radians(wall.normal_deg + sc.psi0_deg)
+        sonar = (np.asarray(wall.point) - sc.x0 * wall.n + sc.world["start_along_m"] * wall.along)
+        n = sonar[0] - LEVER_X * math.cos(psi)
+        e = sonar[1] - LEVER_X * math.sin(psi)
+        return np.array([n, e, sc.z0, 0.0, 0.0, math.atan2(math.sin(psi), math.cos(psi))])
     psi = math.radians(sc.psi0_deg)
     # wall: normal north through the origin; the water side is x < 0
     n = -sc.x0 - LEVER_X * math.cos(psi)
@@ -335,9 +484,9 @@ def build(sc: Scenario, seed: int | None = None):
         waves = RegularWave(sc.waves["height_m"], sc.waves["period_s"], sc.waves["direction_deg"])
         if sc.waves.get("reflection", 0.0) > 0.0:
             from sim.waves import ReflectedSea
-            waves = ReflectedSea(waves, scenario_wall(), sc.waves["reflection"])
+            waves = ReflectedSea(waves, scenario_wall(sc), sc.waves["reflection"])
     current = Current(sc.current["speed_mps"], sc.current["direction_deg"]) if sc.current else Current()
-    world = World((scenario_wall(),), FLOOR_DEPTH_M, current, waves)
+    world = scenario_world(sc, current, waves)
     sim_seed = int(ss_sim.generate_state(1)[0])
     sonar_cfg = {"rate_hz": sc.sonar["rate_hz"], "range_max": sc.sonar["range_m"], "bin_m": sc.sonar["bin_m"]}
     simulator = Simulator(params, world, initial_pose(sc), np.zeros(6), sim_seed,
@@ -346,5 +495,6 @@ def build(sc: Scenario, seed: int | None = None):
     nominal = NominalModel.from_params(make_params())  # the controller knows the reference set only
     if sc.model_error > 0:
         nominal = nominal.perturbed(sc.model_error, np.random.default_rng(ss_model))
-    cfg = EngineConfig(setpoint=sc.setpoint, gains=sc.gains, model=nominal, detector=DetectorConfig(min_range_m=0.8))
+    cfg = EngineConfig(setpoint=sc.setpoint, gains=sc.gains, model=nominal,
+                       detector=DetectorConfig(min_range_m=0.8), **sc.modes)
     return simulator, link, cfg

@@ -57,6 +57,19 @@ class Wall:
         """Yaw in the wall frame {I}: 0 facing the wall square on, clockwise positive, rad."""
         return wrap(psi - math.radians(self.normal_deg))
 
+    def along_coordinate(self, p_xy: np.ndarray) -> float:
+        """A point's coordinate along the wall from its ``point`` ({I} y), m."""
+        return float(self.along @ (np.asarray(p_xy, dtype=float)[:2] - np.asarray(self.point)))
+
+    def clearance(self, p_xy: np.ndarray) -> float:
+        """Distance from a point to the wall's face, m: perpendicular while the point is
+        beside the wall, else to its nearer end (a finite wall)."""
+        d = abs(self.distance(p_xy))
+        s = abs(self.along_coordinate(p_xy))
+        if math.isinf(self.half_length) or s <= self.half_length:
+            return d
+        return math.hypot(d, s - self.half_length)
+
     def endpoints(self) -> tuple[np.ndarray, np.ndarray] | None:
         """The two ends of a finite wall (NED x, y), or None for an infinite wall."""
         if math.isinf(self.half_length):
@@ -125,6 +138,22 @@ class World:
             Wall((0.0, -hw), 270.0, hl),
         )
         return World(walls, depth, current or Current(), waves)
+
+    def facing_wall(self, p_xy: np.ndarray, psi: float) -> Wall | None:
+        """The wall the vehicle faces most squarely (smallest ``|relative_yaw|``) among those
+        it is on the water side of: the wall it is following, for scoring runs."""
+        best, best_a = None, math.inf
+        for w in self.walls:
+            if w.distance(p_xy) <= 0.0:
+                continue
+            a = abs(w.relative_yaw(psi))
+            if a < best_a:
+                best, best_a = w, a
+        return best
+
+    def clearance(self, p_xy: np.ndarray) -> float:
+        """Distance from a point to the nearest wall face, m (:meth:`Wall.clearance`)."""
+        return min((w.clearance(p_xy) for w in self.walls), default=math.inf)
 
     def nearest_wall_ahead(self, p_xy: np.ndarray, psi: float) -> Wall | None:
         """The wall the vehicle is facing most squarely among those in front of it."""

@@ -293,8 +293,11 @@ class WallDetector:
                 r_max = min(r_max, cfg.max_range_m)
             if cfg.beam_limit_deg is not None:
                 bearings = bearings[np.abs(bearings) <= math.radians(cfg.beam_limit_deg) + 1e-12]
-            end_seen = ends_seen(n1, c1, extent, beam_ranges(p64, bearings), bearings,
-                                 cfg.min_range_m, r_max, cfg.ransac_tol_m)
+            elsewhere = np.zeros(N, bool)
+            for ln in others:
+                elsewhere |= ln.inlier_mask
+            end_seen = ends_seen(n1, c1, extent, beam_ranges(p64, bearings, elsewhere & ~mask),
+                                 bearings, cfg.min_range_m, r_max, cfg.ransac_tol_m)
         else:
             x, psi = poses[method]
             mask = np.zeros(N, bool)

@@ -25,6 +25,8 @@ ON_LINE_TOLS = 3.0
 END_BEAMS = 3
 #: a beam's hit on the extended line must lie at least this far past the end, m
 END_MARGIN_M = 0.1
+#: the extent leaves out this many extreme inliers at each end (stray returns on the line)
+EXTENT_TRIM = 2
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -46,6 +48,9 @@ class WallLine:
         Where this line meets the wall's line, sonar frame (X, Y), m (NaN if parallel).
     corner_s : float
         The corner's along-wall coordinate ``s`` on the wall's line, m (NaN if parallel).
+    corner_gap_m : float
+        Distance from the corner to this line's nearest inlier, m: small when the line is a
+        wall that really meets the first one there (NaN if parallel).
     inlier_mask : ndarray, shape (N,), bool
         Which first-return points belong to this line.
     """
@@ -56,6 +61,7 @@ class WallLine:
     angle: float
     corner: tuple[float, float]
     corner_s: float
+    corner_gap_m: float
     inlier_mask: np.ndarray
 
     @property
@@ -74,7 +80,10 @@ def along_axis(n: np.ndarray) -> np.ndarray:
 
 
 def visible_extent(points: np.ndarray, mask: np.ndarray, n: np.ndarray) -> tuple[float, float]:
-    """(s_min, s_max), m: the interval along the wall covered by the inlier returns.
+    """(s_min, s_max), m: the interval along the wall covered by the inlier returns, leaving
+    out the ``EXTENT_TRIM`` extreme ones at each end, so a stray return that happens to lie
+    on the line far past the wall's end does not stretch it (with fewer than
+    ``2 EXTENT_TRIM + 1`` inliers: all of them).
 
     Parameters
     ----------
@@ -82,21 +91,27 @@ def visible_extent(points: np.ndarray, mask: np.ndarray, n: np.ndarray) -> tuple
     """
     if not mask.any():
         return math.nan, math.nan
-    s = points[mask] @ along_axis(n)
-    return float(s.min()), float(s.max())
+    s = np.sort(points[mask] @ along_axis(n))
+    k = EXTENT_TRIM if s.size > 2 * EXTENT_TRIM else 0
+    return float(s[k]), float(s[s.size - 1 - k])
 
 
-def beam_ranges(points: np.ndarray, bearings: np.ndarray) -> np.ndarray:
-    """First-return range of every beam, m (NaN where a beam had none), shape (n_beams,)."""
+def beam_ranges(points: np.ndarray, bearings: np.ndarray, elsewhere: np.ndarray | None = None
+                ) -> np.ndarray:
+    """First-return range of every beam, m, shape (n_beams,): NaN where a beam had none, and
+    -inf where its return belongs to another fitted line (``elsewhere``, (N,) bool)."""
     out = np.full(bearings.shape[0], math.nan)
     if points.shape[0] == 0 or bearings.shape[0] == 0:
         return out
     pb = np.arctan2(points[:, 1], points[:, 0])
-    k = np.clip(np.searchsorted(bearings, pb), 1, max(1, bearings.shape[0] - 1))
-    k0 = k - 1
-    nearer = np.abs(bearings[np.minimum(k, bearings.shape[0] - 1)] - pb) < np.abs(bearings[k0] - pb)
-    idx = np.where(nearer, np.minimum(k, bearings.shape[0] - 1), k0)
-    out[idx] = np.hypot(points[:, 0], points[:, 1])
+    last = bearings.shape[0] - 1
+    k = np.clip(np.searchsorted(bearings, pb), 0, last)
+    k0 = np.maximum(k - 1, 0)
+    idx = np.where(np.abs(bearings[k] - pb) < np.abs(bearings[k0] - pb), k, k0)
+    r = np.hypot(points[:, 0], points[:, 1])
+    if elsewhere is not None:
+        r = np.where(elsewhere, -math.inf, r)
+    out[idx] = r
     return out
 
 
@@ -107,7 +122,8 @@ def ends_seen(n: np.ndarray, c: float, extent: tuple[float, float], ranges: np.n
 
     An end counts as seen when the ``END_BEAMS`` beams nearest past it whose ray would meet
     the extended line inside ``[r_min, r_max]`` all miss it: no return there (absent), or a
-    first return off the line (something else, e.g. a wall across the corner, nearer).
+    first return off the line or on another fitted line (something else, e.g. the wall
+    across a corner, which near the corner is hardly nearer than the extended line).
     Beams whose ray would meet the line out of range, or no beams past the end at all (the
     line runs to the edge of the fan), tell nothing: not seen.
     """
@@ -151,5 +167,8 @@ def make_line(points: np.ndarray, mask: np.ndarray, n2: np.ndarray, c2: float,
         n2, c2 = -n2, -c2
     psi2 = float(math.atan2(-n2[1], n2[0]))
     corner, cs = corner_with(n1, c1, n2, c2)
+    gap = math.nan
+    if math.isfinite(cs) and mask.any():
+        gap = float(np.hypot(points[mask, 0] - corner[0], points[mask, 1] - corner[1]).min())
     return WallLine(x=float(c2), psi=psi2, inliers=int(mask.sum()), angle=wrap(psi1 - psi2),
-                    corner=corner, corner_s=cs, inlier_mask=mask)
+                    corner=corner, corner_s=cs, corner_gap_m=gap, inlier_mask=mask)

@@ -10,6 +10,14 @@ the estimate) from ``settle_s`` on: errors of the sonar-to-wall distance x, the 
 yaw psi, the depth z of CO, and the along-wall velocity of the sonar point (1 s moving
 averages for ``eydot``), each against the setpoint in force at that time.
 
+In a world of several walls (a tank) the state is scored against the wall the vehicle
+faces most squarely (:meth:`sim.world.World.facing_wall`), and the run is cut into straight
+segments at each CORNER: each segment is scored from ``settle_s`` (the first) or
+``corner_settle_s`` after the turn (the others) to the next corner (``segments``); the
+run's metrics are those over all scored stretches. ``closest_wall_m`` is the sonar point's
+closest approach to any wall face; ``fix_error_max_m`` / ``fix_error_max_deg`` compare every
+applied fix with the truth at its capture time (against the wall it matches best).
+
 ``--record`` writes the :mod:`core.recorder` log (each fix with its first-return points);
 ``--mcap`` exports that recording for Foxglove at the end of the run (:mod:`core.export`).
 """
@@ -34,8 +42,13 @@ from core.engine import Engine
 from core.fossen import wrap
 from core.recorder import Recorder, jsonable
 from core.validate import bounded, writable_file
-from sim.scenario import ScenarioError, build, load_scenario, scenario_wall
+from core.fossen import SONAR_LEVER_ARM, J1
+from sim.scenario import ScenarioError, build, load_scenario
 from sim.truth import true_wall_state
+
+#: the per-segment metrics, the same fields as the run's
+SEGMENT_FIELDS = ("ex_max_m", "epsi_max_deg", "ez_max_m", "eydot_max_mps", "ex_rms_m",
+                  "epsi_rms_deg", "ez_rms_m", "eydot_rms_mps")
 
 #: Longest run ``--duration`` accepts: one simulated day (the series are kept in memory).
 MAX_DURATION_S = 86_400.0
@@ -113,10 +126,20 @@ def _run(scenario: Any, seed: int | None, duration: float | None, record: str | 
     simulator, link, cfg = build(sc, seed)
     if defaults_file is not None:
         cfg = apply_defaults(cfg, load_defaults(defaults_file), f"defaults file {defaults_file}")
-    wall = scenario_wall()
+    world = simulator.world
+    walls = world.walls
+
+    def sonar_xy(eta) -> np.ndarray:
+        return np.asarray(eta[0:2]) + (J1(*eta[3:6]) @ np.asarray(SONAR_LEVER_ARM))[:2]
+
+    def wall_of(eta):
+        """The wall scored: the only one, or the one faced most squarely."""
+        if len(walls) == 1:
+            return walls[0]
+        return world.facing_wall(sonar_xy(eta), float(eta[5])) or walls[0]
 
     def truth() -> dict:
-        x, psi, z, _ = true_wall_state(simulator.eta, simulator.nu, wall)
+        x, psi, z, _ = true_wall_state(simulator.eta, simulator.nu, wall_of(simulator.eta))
         return {"x": x, "psi_deg": math.degrees(psi), "z": z}
 
     rec = _RunRecorder([Recorder(p) for p in (record, extra_record) if p]) if record or extra_record else None
@@ -133,6 +156,27 @@ def _run(scenario: Any, seed: int | None, duration: float | None, record: str | 
     sat_ticks = 0
     sched = list(sc.schedule)
     k = 0
+    closest = [math.inf]
+    fix_err = [0.0, 0.0]        # m, deg: worst applied fix against the truth at its capture
+    fixes_seen = [engine.fixes_accepted]
+    poses: list[tuple[float, np.ndarray]] = []  # recent (t, eta) for the truth at capture
+
+    def check_fix(eng: Any) -> None:
+        fix = eng.last_fix
+        if fix is None or not poses:
+            return
+        ts = np.array([p[0] for p in poses])
+        eta = poses[int(np.argmin(np.abs(ts - fix.t)))][1]
+        best = None
+        for w in walls:
+            tx, tpsi, _, _ = true_wall_state(eta, np.zeros(6), w)
+            if tx <= 0.0:
+                continue
+            e = (abs(fix.x - tx), abs(math.degrees(wrap(fix.psi - tpsi))))
+            if best is None or e[0] / 0.1 + e[1] / 3.0 < best[0] / 0.1 + best[1] / 3.0:
+                best = e
+        if best is not None:
+            fix_err[0], fix_err[1] = max(fix_err[0], best[0]), max(fix_err[1], best[1])
 
     def on_tick(eng: Any) -> None:
         nonlocal k, sat_ticks
@@ -142,7 +186,15 @@ def _run(scenario: Any, seed: int | None, duration: float | None, record: str | 
             a = eng.command({"op": "set", "values": dict(item.values)})
             if not a.get("ok"):
                 raise RuntimeError(f"schedule at {item.t_s} s rejected: {a.get('error')}")
-        x, psi, z, yd = true_wall_state(simulator.eta, simulator.nu, wall)
+        eta_now = simulator.eta
+        poses.append((t, eta_now.copy()))
+        if len(poses) > 100:
+            del poses[0]
+        if eng.fixes_accepted != fixes_seen[0]:
+            fixes_seen[0] = eng.fixes_accepted
+            check_fix(eng)
+        closest[0] = min(closest[0], world.clearance(sonar_xy(eta_now)))
+        x, psi, z, yd = true_wall_state(eta_now, simulator.nu, wall_of(eta_now))
         est = eng.estimate
         sp = eng.follower.setpoint
         tau = eng.tau.tolist()
@@ -162,15 +214,12 @@ def _run(scenario: Any, seed: int | None, duration: float | None, record: str | 
         cpu_time = time.process_time() - c0
     rows = rows[:min(k, n)]
     t = rows[:, 0]
-    m = t >= settle - 1e-9
     ex = rows[:, 1] - rows[:, 3]
     epsi = np.degrees(wrap(np.radians(rows[:, 4] - rows[:, 6])))
     ez = rows[:, 7] - rows[:, 9]
     eyd = rows[:, 10] - rows[:, 12]
     nav = max(1, int(round(cfg.control_rate_hz)))  # 1 s
-    eyd_avg = _moving_average(eyd, nav)
-    t_avg = t[nav - 1:] if len(t) >= nav else t[-1:]
-    m_avg = t_avg >= settle - 1e-9
+    dt = cfg.period_s
 
     def mx(a: np.ndarray, mask: np.ndarray) -> float:
         return float(np.abs(a[mask]).max()) if mask.any() else math.nan
@@ -178,14 +227,74 @@ def _run(scenario: Any, seed: int | None, duration: float | None, record: str | 
     def rms(a: np.ndarray, mask: np.ndarray) -> float:
         return float(np.sqrt(np.mean(a[mask] ** 2))) if mask.any() else math.nan
 
+    def metrics(m: np.ndarray) -> dict:
+        """The run's error figures over the ticks ``m`` (1 s averages of e_ydot over each
+        stretch of consecutive scored ticks)."""
+        idx = np.flatnonzero(m)
+        avgs = []
+        if idx.size:
+            cuts = np.flatnonzero(np.diff(idx) > 1) + 1
+            for part in np.split(idx, cuts):
+                avgs.append(_moving_average(eyd[part], nav))
+        eyd_avg = np.concatenate(avgs) if avgs else np.zeros(0)
+        m_avg = np.ones(eyd_avg.shape[0], bool)
+        return {"ex_max_m": mx(ex, m), "epsi_max_deg": mx(epsi, m), "ez_max_m": mx(ez, m),
+                "eydot_max_mps": mx(eyd_avg, m_avg), "ex_rms_m": rms(ex, m),
+                "epsi_rms_deg": rms(epsi, m), "ez_rms_m": rms(ez, m),
+                "eydot_rms_mps": rms(eyd_avg, m_avg)}
+
+    # straight segments: cut at each CORNER, scored from a settle time after the turn
+    segments, scored = [], np.zeros(len(t), bool)
+    start, score_from, in_corner = 0.0, settle, False
+    bounds = []
+    for i, md in enumerate(modes[:len(t)]):
+        if md == "CORNER" and not in_corner:
+            bounds.append((start, t[i], score_from))
+            in_corner = True
+        elif md != "CORNER" and in_corner:
+            in_corner = False
+            start, score_from = t[i], t[i] + sc.corner_settle_s
+    if not in_corner:
+        bounds.append((start, t[-1] + dt if len(t) else 0.0, score_from))
+    for t0, t1, ts in bounds:
+        m = (t >= ts - 1e-9) & (t < t1 - 1e-9)
+        scored |= m
+        segments.append({"start_s": float(t0), "end_s": float(t1), "scored_from_s": float(ts),
+                         "scored": bool(m.any()), **metrics(m)})
+    overall = metrics(scored)
+    if len(segments) == 1:  # one straight: the run's figures exactly as they always were
+        m = t >= settle - 1e-9
+        eyd_avg = _moving_average(eyd, nav)
+        t_avg = t[nav - 1:] if len(t) >= nav else t[-1:]
+        m_avg = t_avg >= settle - 1e-9
+        overall = {"ex_max_m": mx(ex, m), "epsi_max_deg": mx(epsi, m), "ez_max_m": mx(ez, m),
+                   "eydot_max_mps": mx(eyd_avg, m_avg), "ex_rms_m": rms(ex, m),
+                   "epsi_rms_deg": rms(epsi, m), "ez_rms_m": rms(ez, m),
+                   "eydot_rms_mps": rms(eyd_avg, m_avg)}
+        segments[0].update(overall)
+    else:
+        m = scored
+    time_in_mode: dict[str, float] = {}
+    for md in modes:
+        time_in_mode[md] = time_in_mode.get(md, 0.0) + dt
+    end_wall = wall_of(simulator.eta)
+    travel = 1.0 if engine.follower.setpoint.ydot_d >= 0.0 else -1.0
+    end_dist = (end_wall.half_length - travel * end_wall.along_coordinate(sonar_xy(simulator.eta))
+                if not math.isinf(end_wall.half_length) else math.inf)
+
     summary = {
         "scenario": sc.name, "seed": seed, "duration_s": dur, "settle_s": settle,
         "defaults_file": defaults_file,
-        "ex_max_m": mx(ex, m), "epsi_max_deg": mx(epsi, m), "ez_max_m": mx(ez, m),
-        "eydot_max_mps": mx(eyd_avg, m_avg),
-        "ex_rms_m": rms(ex, m), "epsi_rms_deg": rms(epsi, m), "ez_rms_m": rms(ez, m),
-        "eydot_rms_mps": rms(eyd_avg, m_avg),
+        **overall,
         "min_wall_distance_m": float(rows[:, 1].min()) if len(rows) else math.nan,
+        "closest_wall_m": closest[0],
+        "corners_turned": engine.corners_turned,
+        "laps": engine.corners_turned // len(walls) if len(walls) > 1 else 0,
+        "time_in_mode_s": {md: round(v, 6) for md, v in time_in_mode.items()},
+        "segments": segments,
+        "fix_error_max_m": fix_err[0], "fix_error_max_deg": fix_err[1],
+        "final_x_error_m": float(ex[-1]) if len(ex) else math.nan,
+        "final_end_distance_m": end_dist,
         "fixes_accepted": engine.fixes_accepted, "fixes_rejected": engine.fixes_rejected,
         "saturation_fraction": sat_ticks / max(1, ticks),
         "final_mode": engine.mode,
