@@ -8,6 +8,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from core.control import DEFAULT_STANDOFF_M
 from core.validate import bounded, parse_number, positive
 from sim.experiments.executor import Executor, ExecutorError
 from sim.experiments.tune.report import (defaults_text, ranked_table, write_defaults, write_plots,
@@ -108,8 +109,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="simulated seconds per run (default: each scenario's)")
     ap.add_argument("--model-error", default=None, metavar="E",
                     help="the controller's nominal model error, [0, 0.9] (default: each scenario's [model] error)")
-    ap.add_argument("--standoff", default="1.0", metavar="M",
-                    help="never closer to the wall than this, m (default 1.0)")
+    ap.add_argument("--standoff", default=str(DEFAULT_STANDOFF_M), metavar="M",
+                    help=f"never closer to the wall than this, m (default {DEFAULT_STANDOFF_M:g}, the "
+                         "engine's minimum standoff)")
     ap.add_argument("--trials", type=_positive_int("--trials"), default=50, metavar="N",
                     help="complete trials the study should hold, stored ones included (default 50)")
     ap.add_argument("--sampler", choices=SAMPLERS, default="tpe", help="Optuna sampler (default tpe)")

@@ -27,6 +27,7 @@ from typing import Any, Callable, Sequence
 import optuna
 from optuna.trial import TrialState
 
+from core.control import DEFAULT_STANDOFF_M
 from sim.experiments.executor import Executor
 from sim.experiments.run import run_scenario
 from sim.experiments.tune.cost import (WEIGHTS, RunCost, TrialCost, Weights, bounds_for, run_cost,
@@ -64,7 +65,7 @@ class TuneSpec:
     params: tuple[Param, ...]
     seeds: tuple[int, ...]
     duration: float | None = None
-    standoff_m: float = 1.0
+    standoff_m: float = DEFAULT_STANDOFF_M
     weights: Weights = WEIGHTS
 
     def __post_init__(self) -> None:
