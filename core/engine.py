@@ -66,6 +66,7 @@ from core.link import Link
 from core.messages import (AttitudeSample, AutopilotState, AutopilotText, DepthSample, DvlSample,
                            GyroSample, SonarFrame, WallStatus)
 from core.recorder import jsonable
+from core.tuning import TuningJournal
 
 DISARMED, SEARCHING, SERVOING, LOST_WALL, FAILSAFE = ("DISARMED", "SEARCHING", "SERVOING",
                                                       "LOST WALL", "FAILSAFE")
@@ -279,6 +280,9 @@ class Engine:
         self._armed_t: float | None = None
         self._health_t = -math.inf
         self.consistency = ConsistencyMonitor()
+        #: segments of the tuning session and step tests (core.tuning; telemetry ``tuning``)
+        self.tuning = TuningJournal(self.model.tau_max, record=lambda kind, t, payload: (
+            self.recorder.write(kind, t, payload) if self.recorder is not None else None))
         self._consistency_alerted = False
         self.corners_turned = 0
         self._reset_situation()
@@ -405,6 +409,10 @@ class Engine:
         for fr in frames:
             self._process_frame(fr)
         self._saturation_alert(t)
+        back = self.tuning.on_tick(t, self.mode, self.follower.setpoint, self.follower.gains,
+                                   self.errors, tau, self.saturated, self.fixes_rejected)
+        if back is not None:  # a step test's return: a set command, recorded as any other
+            self.command(back)
         comp = time.perf_counter() - c0
         self.stats.compute.append(comp)
         if comp > self.config.period_s:
@@ -744,14 +752,19 @@ class Engine:
 
     def _wall_end_speed(self) -> float:
         """WALL END's along-wall speed, m/s: the visible end held ``WALL_END_HOLD_INSIDE_M``
-        inside the look-ahead, ``k_x (end - hold)`` towards it, no faster than |ydot_d|; 0
-        while the end is out of sight."""
+        inside the look-ahead, ``k_x (end - hold)`` towards it, no faster than |ydot_d|
+        (a wall across the way: held at ``max(x_d, look-ahead)``); 0 while the end is out of
+        sight."""
         end, side = self._end_ahead, self._travel()
+        vmax, kx = abs(self.follower.setpoint.ydot_d), self.follower.gains.kx
+        cross = self._candidate or self._corner
+        if cross is not None and side != 0:   # a wall across the way: hold it at the reach
+            reach = max(self.follower.setpoint.x_d, self.config.wall_end_lookahead_m)
+            return side * min(vmax, max(-vmax, kx * (cross.x - reach)))
         if end is None or side == 0:
             return 0.0
         hold = self.config.wall_end_lookahead_m - WALL_END_HOLD_INSIDE_M
-        vmax = abs(self.follower.setpoint.ydot_d)
-        return side * min(vmax, max(-vmax, self.follower.gains.kx * (end - hold)))
+        return side * min(vmax, max(-vmax, kx * (end - hold)))
 
     def _station_keep(self, est: Estimate, z_d: float | None = None) -> np.ndarray:
         """SEARCHING / LOST WALL (and FAILSAFE hold / surface): hold depth (heave rows of
@@ -801,6 +814,7 @@ class Engine:
         ``{"op": "set", "values": {K: V, ...}}`` (all applied or none), ``arm``, ``disarm``,
         ``stop``, ``revert`` (setpoint, gains, detector back to the defaults), and
         ``save_defaults`` with ``path`` (writes them as TOML; they become the defaults).
+        ``{"op": "step", "key": K, "size": S, "hold_s": H}``: a step test (:mod:`core.tuning`).
         """
         ack = self._command(cmd)
         if self.recorder is not None:
@@ -864,6 +878,9 @@ class Engine:
             self._failsafe_latched = True
             self._set_mode(FAILSAFE, "stop command")
             return {"ok": True, "op": "stop", "applied": {"armed": bool(self.link.armed), "mode": self.mode}}
+        if op == "step":  # a step test (core.tuning): refused unless SERVOING
+            return self.tuning.start_step(cmd, self.t, self.mode, self.follower.setpoint.as_dict(),
+                                          self.config.min_standoff_m, self._apply_set)
         if op == "revert":
             sp, g, det = self._defaults
             self.follower.setpoint, self.follower.gains = sp, g
@@ -879,7 +896,7 @@ class Engine:
                 return {"ok": False, "op": "save_defaults", "error": f"path: cannot write {path!r}: {exc}"}
             self._defaults = (self.follower.setpoint, self.follower.gains, self.detector.config)
             return {"ok": True, "op": "save_defaults", "applied": {"path": path, **self._params_dict()}}
-        return {"ok": False, "op": op, "error": f"op: unknown operation {op!r}; known: set, arm, disarm, stop, revert, save_defaults"}
+        return {"ok": False, "op": op, "error": f"op: unknown operation {op!r}; known: set, arm, disarm, stop, revert, save_defaults, step"}
 
     def _apply_set(self, values: dict) -> dict:
         """Validate every key first, then apply all (nothing half-applied)."""
@@ -992,7 +1009,7 @@ class Engine:
             "fixes_accepted": self.fixes_accepted, "fixes_rejected": self.fixes_rejected,
             "truth": truth, "consistency": {k: (_f(v) if isinstance(v, float) else v)
                                             for k, v in self.consistency.summary().items()},
-            "situation": self.situation(),
+            "situation": self.situation(), "tuning": self.tuning.telemetry(),
         }
 
     def situation(self) -> dict:

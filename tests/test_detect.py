@@ -450,3 +450,63 @@ def test_bad_frame_rejected_with_named_field():
         det.detect(SonarFrame(0.0, good, b[::-1].copy(), 0.3, 0.01))
     with pytest.raises(ValueError, match="frame.bin_m"):
         det.detect(SonarFrame(0.0, good, b, 0.3, 0.0))
+
+
+# ------------------------------------------------------------------ extent, ends, corners, NIS
+def render_in(world: World, eta: np.ndarray, seed: int, t: float = 0.0) -> SonarFrame:
+    return SonarRenderer(SONAR, np.random.default_rng(seed)).render(t, eta, world)
+
+
+def test_fix_rejected_by_the_innovation_gate_though_within_the_jump_limits():
+    """The issue's case: 0.36 m and 9 deg off is inside the fixed 0.5 m / 15 deg gate, but
+    not inside what a 0.5 s old prediction can be off by."""
+    det = WallDetector()
+    f = det.detect(render(2.86, 9.0, seed=5), predicted=(2.5, 0.0), predicted_var=(4e-4, 3e-4))
+    assert not f.accepted and f.reason.startswith("innovation "), f.reason
+    assert f.nis > 9.21
+    # the same fix against an old prediction (large variance) passes
+    g = det.detect(render(2.86, 9.0, seed=5), predicted=(2.5, 0.0), predicted_var=(0.25, 0.05))
+    assert g.accepted and g.nis < 9.21
+    # without a variance only the jump limits judge it
+    h = WallDetector().detect(render(2.86, 9.0, seed=5), predicted=(2.5, 0.0))
+    assert h.accepted and math.isnan(h.nis)
+
+
+def test_visible_extent_and_the_end_seen_past_a_finite_wall():
+    wall = Wall((0.0, 0.0), 0.0, 5.0)                 # ends at y = +-5 m (s = +-5 m)
+    world = World(walls=(wall,), floor_depth=30.0)
+    sonar_y = 4.0                                      # 1 m before the +s end
+    eta = np.array([-2.5 - 0.0, sonar_y, 3.0, 0.0, 0.0, 0.0])
+    f = WallDetector().detect(render_in(world, eta, seed=6))
+    assert f.accepted
+    lo, hi = f.extent
+    assert hi == pytest.approx(1.0, abs=0.12)          # the wall's end, seen from the sonar
+    assert lo < -3.0                                   # the fan's edge on the other side
+    assert f.end_seen == (False, True)
+    inf = WallDetector().detect(render(2.5, 0.0, seed=6))
+    assert inf.end_seen == (False, False)              # an endless wall runs out of the fan
+
+
+def test_second_line_reports_the_corner_ahead():
+    world = World.tank(16.0, 8.0, 30.0)               # north wall at x = 8, east wall at y = 4
+    eta = np.array([8.0 - 2.5, 4.0 - 2.6, 3.0, 0.0, 0.0, 0.0])   # facing north, east wall ahead
+    f = WallDetector().detect(render_in(world, eta, seed=7))
+    assert f.accepted and f.x == pytest.approx(2.5, abs=0.05)
+    ln = f.second
+    assert ln is not None and ln.x == pytest.approx(2.6, abs=0.05)
+    assert math.degrees(ln.angle) == pytest.approx(90.0, abs=2.0)
+    assert ln.inner_corner_side == 1 and ln.corner_s == pytest.approx(2.6, abs=0.05)
+    assert ln.corner_gap_m < 0.5
+    assert f.extent[1] == pytest.approx(2.6, abs=0.3)
+
+
+def test_the_line_nearest_the_prediction_is_the_wall():
+    world = World.tank(16.0, 8.0, 30.0)
+    eta = np.array([8.0 - 2.5, 4.0 - 2.6, 3.0, 0.0, 0.0, math.radians(45.0)])
+    det = WallDetector()
+    # two walls at 45 deg each side: the prediction picks which one is the wall
+    a = det.detect(render_in(world, eta, seed=8), predicted=None)
+    b = WallDetector().detect(render_in(world, eta, seed=8),
+                              predicted=(a.second.x, a.second.psi))
+    assert b.x == pytest.approx(a.second.x, abs=0.02)
+    assert b.second.x == pytest.approx(a.x, abs=0.02)

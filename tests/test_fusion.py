@@ -285,3 +285,48 @@ def test_fix_stamped_ahead_of_the_control_clock_is_taken_as_now():
     assert est.fix_age(2 * DT) == 0.0
     e = est.propagate(3 * DT)
     assert e.x == pytest.approx(3.0 - 0.1 * math.cos(0.1) * DT, abs=1e-12)
+
+
+def test_variance_grows_with_dead_reckoning_time_and_a_fix_sets_it_back():
+    from core.fusion import DEFAULT_FIX_VARIANCE
+    est = WallEstimator(dr_sigma_v_mps=0.01, dr_sigma_r_deg_s=0.05)
+    feed(est, 0.0, 0.0, 0.0, 0.0)
+    e = est.propagate(0.0)
+    assert math.isinf(e.var_x) and math.isinf(e.var_psi)          # no fix yet
+    assert est.on_fix(fix(0.0, 2.5, 0.0))
+    t = 0.0
+    for _ in range(500):                                           # 10 s of dead reckoning
+        t += DT
+        feed(est, t, 0.0, 0.0, 0.0)
+        e = est.propagate(t)
+    assert e.var_x == pytest.approx(DEFAULT_FIX_VARIANCE[0] + (0.01 * 10.0) ** 2, rel=1e-9)
+    assert e.var_psi == pytest.approx(DEFAULT_FIX_VARIANCE[1] + math.radians(0.05 * 10.0) ** 2,
+                                      rel=1e-9)
+    assert est.on_fix(fix(t, 2.5, 0.0), variance=(1e-4, 1e-5))
+    e = est.propagate(t)
+    assert (e.var_x, e.var_psi) == (pytest.approx(1e-4), pytest.approx(1e-5))
+
+
+def test_reset_forgets_the_fix_and_keeps_the_sensors():
+    est = WallEstimator()
+    feed(est, 0.0, 0.1, 0.0, 0.0)
+    est.propagate(0.0)
+    assert est.on_fix(fix(0.0, 2.5, 0.0))
+    est.reset(0.2)
+    e = est.propagate(0.22)
+    assert math.isnan(e.x) and e.status == "no sonar fix yet" and e.u == 0.1
+
+
+def test_consistency_monitor_alerts_when_fixes_keep_disagreeing():
+    from core.fusion import ConsistencyMonitor
+    mon = ConsistencyMonitor(window=10, limit=6.0)
+    for _ in range(9):
+        mon.add(20.0)
+    assert not mon.alert                              # the window is not full yet
+    mon.add(float("nan"))                             # skipped
+    assert not mon.alert
+    mon.add(20.0)
+    assert mon.alert and mon.mean == 20.0
+    for _ in range(10):
+        mon.add(1.5)                                  # consistent again (mean 2 expected)
+    assert not mon.alert and mon.mean == 1.5
