@@ -6,6 +6,7 @@ import math
 from dataclasses import dataclass
 from typing import Sequence
 
+from core.tuning import PAPER_BOUNDS, Bounds  # the paper's bounds: their home is the core
 from sim.experiments.sweep.cases import Case
 
 
@@ -16,38 +17,6 @@ METRICS: tuple[tuple[str, str, str, float, str], ...] = (
     ("ez_max_m", "ez", "ez", 100.0, "cm"),
     ("eydot_max_mps", "eydot", "eydot", 1000.0, "mm/s"),
 )
-
-
-@dataclass(frozen=True, slots=True)
-class Bounds:
-    """Steady-state bounds a run must meet (paper §III), on the true state after settle_s.
-
-    Attributes
-    ----------
-    ex_max_m : float
-        Sonar-to-wall distance error, m.
-    epsi_max_deg : float
-        Wall-relative yaw error, deg.
-    ez_max_m : float
-        Depth error, m.
-    eydot_max_mps : float
-        Along-wall velocity error (1 s averages), m/s.
-    """
-
-    ex_max_m: float
-    epsi_max_deg: float
-    ez_max_m: float
-    eydot_max_mps: float
-
-    def as_dict(self) -> dict:
-        return dataclasses.asdict(self)
-
-
-#: The paper's figures, as tests/test_paper_runs.py asserts them for seeds 1-10.
-PAPER_BOUNDS: dict[str, Bounds] = {
-    "paper-calm": Bounds(0.05, 5.0, 0.03, 0.005),
-    "paper-waves": Bounds(0.08, 10.0, 0.05, 0.02),
-}
 
 
 def parse_bounds(text: str, default: Bounds) -> Bounds:

@@ -1,0 +1,240 @@
+"""Tuning segments and step tests (core/tuning.py), on real lockstep runs of the simulator.
+
+The figures the engine's journal reports are checked against ones computed here, from the
+JSON-lines recording (``--record``) of the same run, by plain numpy over the recorded ticks:
+the segment boundaries come from the recorded commands (the first tick after an applied
+``set``), not from the journal's own rows.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from core.clock import run_lockstep
+from core.recorder import Recorder, read_log
+from core.server import make_engine
+from core.tuning import (AXES, BAND_BOUNDS, ERROR_KEYS, SEGMENT_SETTLE_S, SETTLING_FRACTION,
+                         PAPER_BOUNDS)
+from sim.experiments.run import run_scenario
+from sim.scenario import ScheduleItem, load_scenario
+from sim.serve import scenario_parts
+
+SCHEDULE = (ScheduleItem(25.0, {"kx": 1.2}), ScheduleItem(40.0, {"x_d": 3.0}),
+            ScheduleItem(55.0, {"kv": 30.0, "psi_d_deg": 4.0}))
+
+
+def ticks_of(records):
+    """(t, errors (n, 4) NaN where absent, |tau| (n, 4)) of the recorded ticks."""
+    ticks = [r for r in records if r["kind"] == "tick"]
+    t = np.array([r["t"] for r in ticks])
+    e = np.array([[np.nan if r["errors"].get(ERROR_KEYS[a]) is None else r["errors"][ERROR_KEYS[a]]
+                   for a in AXES] for r in ticks])
+    tau = np.abs(np.array([r["tau"] for r in ticks]))
+    return t, e, tau
+
+
+def boundaries(records, t):
+    """Segment starts: the first tick, and the first tick after each applied set command."""
+    starts = [t[0]]
+    for r in records:
+        if r["kind"] == "command" and r["command"]["op"] == "set" and r["ack"]["ok"]:
+            later = t[t > r["t"] + 1e-9]
+            starts.append(float(later[0]))
+    return starts
+
+
+def independent_axis(t, e, t0, t1, settle_s):
+    """RMS and max |e| over [t0 + settle_s, t1), ticks with an error."""
+    m = (t >= t0 + settle_s - 1e-9) & (t < t1 - 1e-9) & np.isfinite(e)
+    return float(np.sqrt(np.mean(e[m] ** 2))), float(np.abs(e[m]).max())
+
+
+def independent_step(t, e, t0, t1, delta, band):
+    """Overshoot %, 10-90 % rise time and settling time (last entry into the band) of the
+    error ``e`` over [t0, t1) after a setpoint step ``delta``."""
+    m = (t >= t0 - 1e-9) & (t < t1 - 1e-9)
+    ts, es = t[m], e[m]
+    overshoot = 100.0 * max(0.0, float(np.max(np.sign(delta) * es))) / abs(delta)
+    progress = 1.0 + es / delta
+    rise = ts[np.argmax(progress >= 0.9)] - ts[np.argmax(progress >= 0.1)]
+    outside = np.flatnonzero(np.abs(es) > band)
+    settling = ts[outside[-1] + 1] - t0 if outside.size else 0.0
+    return overshoot, rise, settling
+
+
+@pytest.fixture(scope="module")
+def scheduled_run(tmp_path_factory):
+    path = tmp_path_factory.mktemp("tuning") / "run.jsonl"
+    sc = replace(load_scenario("paper-calm"), schedule=SCHEDULE)
+    run_scenario(sc, seed=1, duration=70.0, record=str(path), keep_series=False)
+    return read_log(path)
+
+
+def test_segment_metrics_equal_those_computed_from_the_recorded_run(scheduled_run):
+    records = scheduled_run
+    t, e, tau = ticks_of(records)
+    starts = boundaries(records, t)
+    rows = [r for r in records if r["kind"] == "segment"]
+    assert len(starts) == 4 and len(rows) == 3  # the last segment is still open at the end
+    assert [r["start_s"] for r in rows] == pytest.approx(starts[:3], abs=1e-9)
+    for row, t0, t1 in zip(rows, starts, starts[1:]):
+        assert row["duration_s"] == pytest.approx(t1 - t0)
+        for k, a in enumerate(AXES):
+            rms, mx = independent_axis(t, e[:, k], t0, t1, SEGMENT_SETTLE_S)
+            got = row["axes"][a]
+            assert got["rms"] == pytest.approx(rms, rel=1e-9), (row["n"], a)
+            assert got["max"] == pytest.approx(mx, rel=1e-9), (row["n"], a)
+        m = (t >= t0 - 1e-9) & (t < t1 - 1e-9)
+        assert row["effort"] == pytest.approx(tau[m].mean(axis=0).tolist(), rel=1e-9)
+    # what differs from the first segment, and what started each
+    assert rows[0]["cause"] == "start" and rows[0]["changes"] == {}
+    assert rows[1]["cause"] == "kx=1.2" and rows[1]["changes"] == {"kx": 1.2}
+    assert rows[2]["cause"] == "x_d +0.5" and rows[2]["changes"] == {"kx": 1.2, "x_d": 3.0}
+    # the x_d step at 40 s: overshoot, rise and settling as computed from the ticks
+    t0, t1 = starts[2], starts[3]
+    band = max(SETTLING_FRACTION * 0.5, BAND_BOUNDS.ex_max_m)
+    overshoot, rise, settling = independent_step(t, e[:, 0], t0, t1, 0.5, band)
+    x = rows[2]["axes"]["x"]
+    assert x["delta"] == pytest.approx(0.5) and x["band"] == band
+    assert x["overshoot_pct"] == pytest.approx(overshoot, rel=1e-9) and overshoot > 1.0
+    assert x["rise_s"] == pytest.approx(rise, abs=1e-9)
+    assert x["settling_s"] == pytest.approx(settling, abs=1e-9)
+    assert rows[2]["axes"]["psi"]["overshoot_pct"] is None  # psi_d did not change there
+
+
+def test_paper_bounds_have_one_home_in_core():
+    from sim.experiments.sweep import scoring
+    assert scoring.PAPER_BOUNDS is PAPER_BOUNDS
+    assert BAND_BOUNDS.by_axis() == {"x": 0.05, "psi": 5.0, "z": 0.03, "ydot": 0.005}
+
+
+class Lockstep:
+    """The real engine on the paper-calm simulator, in lockstep, recorded, with the truth
+    of every tick kept."""
+
+    def __init__(self, path, seed=1):
+        self.parts = scenario_parts("paper-calm", seed)
+        self.rec = Recorder(path)
+        self.engine = make_engine(self.parts, None, recorder=self.rec)
+        self.truth: list[tuple[float, float]] = []
+
+    def run(self, seconds):
+        run_lockstep(self.engine, self.parts.link, seconds,
+                     lambda eng: self.truth.append((eng.t, self.parts.truth()["x"])))
+
+    def close(self):
+        self.rec.close()
+        self.parts.link.close()
+
+
+@pytest.fixture()
+def lockstep(tmp_path):
+    ls = Lockstep(tmp_path / "step.jsonl")
+    try:
+        yield ls
+    finally:
+        ls.close()
+
+
+def test_step_test_reports_the_overshoot_of_the_simulated_step(lockstep, tmp_path):
+    eng = lockstep.engine
+    assert eng.command({"op": "arm"})["ok"]
+    lockstep.run(30.0)
+    assert eng.mode == "SERVOING"
+    ack = eng.command({"op": "step", "key": "x_d", "size": 0.5, "hold_s": 15.0})
+    assert ack == {"ok": True, "op": "step", "applied": {"key": "x_d", "from": 2.5, "to": 3.0,
+                                                          "hold_s": 15.0}}
+    lockstep.run(20.0)
+    step = eng.telemetry()["tuning"]["step"]
+    assert step["state"] == "done" and eng.follower.setpoint.x_d == 2.5  # held, then returned
+    lockstep.close()
+    records = read_log(tmp_path / "step.jsonl")
+    t, e, _ = ticks_of(records)
+    t0 = step["t0"]
+    ret = next(r for r in records if r["kind"] == "command" and r["command"] == {
+        "op": "set", "key": "x_d", "value": 2.5})
+    assert ret["ack"]["ok"] and ret["t"] == pytest.approx(t0 + 15.0)
+    t1 = float(t[t > ret["t"] + 1e-9][0])  # the first tick on the old setpoint again
+    band = max(0.02 * 0.5, 0.05)
+    overshoot, rise, settling = independent_step(t, e[:, 0], t0, t1, 0.5, band)
+    res = step["result"]
+    assert res["overshoot_pct"] == pytest.approx(overshoot, abs=1e-9)
+    assert res["rise_s"] == pytest.approx(rise, abs=1e-9)
+    assert res["settling_s"] == pytest.approx(settling, abs=1e-9)
+    assert 2.0 < res["overshoot_pct"] < 20.0 and 1.0 < res["rise_s"] < 10.0
+    # and it is the overshoot of the vehicle, not of the estimate alone: the true distance
+    # over the same ticks, past where it stood before the step (the last second's mean: the
+    # estimate's bias of a centimetre or two cancels) plus the step, within 1.5 points
+    tt = np.array(lockstep.truth)
+    before = tt[(tt[:, 0] >= t0 - 1.0) & (tt[:, 0] < t0 - 1e-9), 1].mean()
+    m = (tt[:, 0] >= t0 - 1e-9) & (tt[:, 0] < t1 - 1e-9)
+    true_overshoot = 100.0 * max(0.0, float((tt[m, 1] - before - 0.5).max())) / 0.5
+    assert res["overshoot_pct"] == pytest.approx(true_overshoot, abs=1.5)
+    # the result is in the recording
+    rec = [r for r in records if r["kind"] == "step"]
+    assert len(rec) == 1 and rec[0]["result"] == pytest.approx(res)
+
+
+def test_step_refused_unless_servoing_and_the_ack_names_why(lockstep):
+    eng = lockstep.engine
+    ack = eng.command({"op": "step", "key": "x_d", "size": 0.3})
+    assert ack["ok"] is False and ack["error"] == "mode: the vehicle is DISARMED, a step test needs SERVOING"
+    eng.command({"op": "arm"})
+    lockstep.run(0.1)
+    assert eng.mode == "SEARCHING"
+    ack = eng.command({"op": "step", "key": "psi_d_deg", "size": 5})
+    assert "the vehicle is SEARCHING, a step test needs SERVOING" in ack["error"]
+    assert eng.follower.setpoint.psi_d_deg == 0.0 and eng.telemetry()["tuning"]["step"]["state"] == "idle"
+
+
+def test_step_refused_nearer_than_the_standoff_or_outside_the_bounds(lockstep):
+    eng = lockstep.engine
+    eng.command({"op": "arm"})
+    lockstep.run(20.0)
+    assert eng.mode == "SERVOING"
+    ack = eng.command({"op": "step", "key": "x_d", "size": -1.6})
+    assert ack["error"] == "size: x_d 2.5 -1.6 = 0.9 m is below the minimum standoff 1 m"
+    ack = eng.command({"op": "step", "key": "psi_d_deg", "size": 50})
+    assert ack["error"] == "size: psi_d_deg 0 +50: psi_d_deg: 50 is out of bounds [-45, 45] deg"
+    assert "key: 'kx' cannot be stepped" in eng.command({"op": "step", "key": "kx", "size": 1})["error"]
+    assert eng.command({"op": "step", "key": "z_d", "size": 0})["error"] == "size: 0 is no step"
+    assert "hold_s: 500 is out of bounds [1, 120] s" in eng.command(
+        {"op": "step", "key": "z_d", "size": 0.1, "hold_s": 500})["error"]
+    assert eng.follower.setpoint.as_dict() == {"x_d": 2.5, "psi_d_deg": 0.0, "z_d": 0.75, "ydot_d": 0.025}
+    assert eng.command({"op": "step", "key": "z_d", "size": 0.1, "hold_s": 5})["ok"]
+    ack = eng.command({"op": "step", "key": "z_d", "size": 0.1})
+    assert ack["error"] == "a step test is running (z_d +0.1); wait for it to end"
+
+
+def test_step_aborted_and_returned_when_the_mode_leaves_servoing(lockstep):
+    eng = lockstep.engine
+    eng.command({"op": "arm"})
+    lockstep.run(20.0)
+    assert eng.command({"op": "step", "key": "z_d", "size": 0.2, "hold_s": 10})["ok"]
+    lockstep.run(2.0)
+    assert eng.follower.setpoint.z_d == pytest.approx(0.95)
+    eng.command({"op": "stop"})
+    lockstep.run(0.1)
+    step = eng.telemetry()["tuning"]["step"]
+    assert step["state"] == "aborted" and step["reason"] == "mode FAILSAFE"
+    assert eng.follower.setpoint.z_d == pytest.approx(0.75)
+
+
+def test_operator_change_during_a_step_aborts_it_and_starts_a_segment(lockstep):
+    eng = lockstep.engine
+    eng.command({"op": "arm"})
+    lockstep.run(20.0)
+    assert eng.command({"op": "step", "key": "x_d", "size": 0.4, "hold_s": 10})["ok"]
+    lockstep.run(2.0)
+    eng.command({"op": "set", "key": "kx", "value": 0.9})
+    lockstep.run(0.1)
+    tun = eng.telemetry()["tuning"]
+    assert tun["step"]["state"] == "aborted" and tun["step"]["reason"] == "kx changed during the step"
+    assert eng.follower.setpoint.x_d == pytest.approx(2.5)  # returned
+    causes = [r["cause"] for r in tun["segments"]]
+    assert causes[:3] == ["start", "step x_d +0.4", "kx=0.9"]
+    assert causes[3] == "step return x_d" and tun["segments"][-1]["open"]
+    assert tun["segments"][-1]["changes"] == {"kx": 0.9}
