@@ -35,7 +35,7 @@ from textual.worker import Worker, get_current_worker
 
 from core.channel import ChannelError, CommandTimeout, CoreClient, read_authkey
 from console.commands import CommandQueue
-from console.main_screen import MainScreen
+from console.main_screen import STEP_TEST_HOLD_S, STEP_TEST_SIZES, MainScreen
 from console.messages import CommandAnswered, CoreExited, CoreLost, FrameReceived, TelemetryReceived
 from console.widgets.panels import PARAMS
 
@@ -147,6 +147,11 @@ class ConsoleApp(App):
                                 lambda a=b.action: main.run_action(a))
         for i, p in enumerate(PARAMS):
             yield SystemCommand(f"set {p.key}", f"type a new {p.key} ({p.unit})", lambda i=i: main.choose(i))
+        for key, size in STEP_TEST_SIZES.items():
+            for sign in (1, -1):
+                yield SystemCommand(f"step test {key} {sign * size:+g}",
+                                    f"hold {STEP_TEST_HOLD_S:g} s and return (SERVOING only)",
+                                    lambda k=key, s=sign: main.action_step_test(s, k))
 
     async def on_unmount(self) -> None:
         self.commands.close()

@@ -27,8 +27,9 @@ from console.screens import HelpScreen
 from console.widgets.bars import ThrustBars
 from console.widgets.panels import (PARAMS, EstimatePanel, LinksPanel, ModeBar, TextPanel,
                                     TuningTable)
-from console.widgets.plots import ErrorPlots
+from console.widgets.plots import SCALES, ErrorPlots
 from console.widgets.sonar import SonarFan
+from console.widgets.tuning import SegmentsPanel, step_line
 from core.control import GAIN_BOUNDS, SETPOINT_BOUNDS, Gains, Setpoint
 from core.validate import parse_number
 
@@ -37,6 +38,9 @@ if TYPE_CHECKING:
 
 MESSAGE_STYLES = {True: "green", False: "bold red", None: "grey70"}
 ALERT_STYLES = {"alarm": "bold red", "warning": "yellow", "error": "red"}
+#: the step test's size for each setpoint (operator units; t adds it, T subtracts it) and hold
+STEP_TEST_SIZES = {"x_d": 0.5, "psi_d_deg": 10.0, "z_d": 0.25, "ydot_d": 0.05}
+STEP_TEST_HOLD_S = 20.0
 
 
 def validate(key: str, text: str) -> float:
@@ -92,6 +96,15 @@ class MainScreen(Screen):
                 tooltip="the current setpoints, gains and detector settings, as the core's defaults"),
         Binding("o", "toggle_fits", "LSQ/Hough", id="toggle_fits",
                 tooltip="overlay the least-squares and Hough fits beside RANSAC"),
+        Binding("t", "step_test(1)", "Step test", show=False, id="step_test",
+                tooltip="step the selected setpoint up by its test size (x_d 0.5 m, psi_d 10 deg, "
+                        "z_d 0.25 m, ydot_d 0.05 m/s), hold 20 s, return; SERVOING only"),
+        Binding("T", "step_test(-1)", "Step test down", show=False, id="step_test_down",
+                tooltip="the same step, downwards"),
+        Binding("g", "toggle_segments", "Segments", show=False, id="toggle_segments",
+                tooltip="the tuning segments side by side in place of the sonar fan (again: the fan)"),
+        Binding("b", "cycle_scale", "Plot scale", show=False, id="plot_scale",
+                tooltip="error plots: auto, fixed to the paper's bounds, or the last segment's errors"),
         Binding("q", "app.quit", "Quit", id="quit"),
     ]
 
@@ -124,6 +137,8 @@ class MainScreen(Screen):
         with Horizontal(id="main"):
             with Vertical(id="left"):
                 yield SonarFan(id="fan")
+                with VerticalScroll(id="segments-box", classes="box"):
+                    yield SegmentsPanel(id="segments").data_bind(MainScreen.telemetry)
                 yield ThrustBars(id="thrust", classes="box").data_bind(MainScreen.telemetry)
             with VerticalScroll(id="right"):
                 yield EstimatePanel(id="estimate", classes="box").data_bind(MainScreen.telemetry)
@@ -143,7 +158,9 @@ class MainScreen(Screen):
         for w in (self.query_one("#right"), self.query_one("#alerts")):
             w.can_focus = False  # they would swallow up/down (the parameter selection)
         self.query_one("#alerts", RichLog).border_title = "alerts"
-        self.query_one("#plots").border_title = "errors (60 s)"
+        self.query_one("#segments-box").border_title = "tuning segments (g: the fan)"
+        self.query_one("#segments-box").display = False
+        self._plots_title()
         self.query_one("#tuning").border_title = "setpoints & gains"
         self.query_one("#estimate").border_title = "estimate"
         self.query_one("#thrust").border_title = "thrust (tau / tau_max)"
@@ -187,6 +204,10 @@ class MainScreen(Screen):
             if k not in self._seen_alerts:
                 self._seen_alerts.add(k)
                 self.alert(a.get("level", "info"), a.get("text", ""), a.get("t"))
+        tun = tel.get("tuning") or {}
+        segs = tun.get("segments") or []
+        self.plots.set_view(bounds=tun.get("bounds"), segment_t=segs[-1]["start_s"] if segs else None)
+        self._watch_step((prev or {}).get("tuning"), tun)
         self.plots.add(tel.get("t", 0.0), tel.get("errors") or {})
         sp = tel.get("setpoint") or {}
         if sp.get("x_d") is not None and sp.get("psi_d_deg") is not None:
@@ -212,6 +233,10 @@ class MainScreen(Screen):
         if ack.get("ok"):
             if op == "set":
                 self.set_message(f"{cmd['key']} = {ack.get('applied')!r} applied by the core", True)
+            elif op == "step":
+                a = ack.get("applied") or {}
+                self.set_message(f"step test: {a.get('key')} {a.get('from'):.4g} -> {a.get('to'):.4g} "
+                                 f"for {a.get('hold_s'):g} s", True)
             elif op == "save_defaults":
                 self.set_message(f"defaults saved to {(ack.get('applied') or {}).get('path')}", True)
             else:
@@ -317,6 +342,42 @@ class MainScreen(Screen):
     def action_toggle_fits(self) -> None:
         self.fan.show_alternatives = on = not self.fan.show_alternatives
         self.set_message(f"least-squares and Hough fits {'shown' if on else 'hidden'}")
+
+    def action_step_test(self, sign: int, key: str | None = None) -> None:
+        """A step test of ``key`` (default: the selected setpoint) by ``sign`` times its
+        :data:`STEP_TEST_SIZES` size; the core refuses it unless SERVOING."""
+        key = key or self._param().key
+        if key not in STEP_TEST_SIZES:
+            self.set_message(f"step test: {key} is a gain; select a setpoint "
+                             f"({', '.join(STEP_TEST_SIZES)})", False)
+            return
+        size = sign * STEP_TEST_SIZES[key]
+        self.set_message(f"step test {key} {size:+g} sent...")
+        self.app.send_command({"op": "step", "key": key, "size": size, "hold_s": STEP_TEST_HOLD_S})
+
+    def _watch_step(self, old: dict | None, new: dict) -> None:
+        """Say so when a step test ends (done or aborted)."""
+        s0, s1 = (old or {}).get("step") or {}, new.get("step") or {}
+        if s1.get("state") in ("done", "aborted") and (s0.get("state") != s1.get("state")
+                                                       or s0.get("t0") != s1.get("t0")):
+            text = step_line(s1)
+            self.set_message(text, s1["state"] == "done")
+            self.alert("info" if s1["state"] == "done" else "warning", text)
+
+    def action_toggle_segments(self) -> None:
+        box = self.query_one("#segments-box")
+        box.display = not box.display
+        self.fan.display = not box.display
+
+    def action_cycle_scale(self) -> None:
+        scale = SCALES[(SCALES.index(self.plots.scale) + 1) % len(SCALES)]
+        self.plots.set_view(scale=scale)
+        self._plots_title()
+        self.set_message(f"error plots: scale {scale}")
+
+    def _plots_title(self) -> None:
+        plots = self.query_one(ErrorPlots)
+        plots.border_title = f"errors 60 s, {plots.scale} scale, band = paper bounds"
 
     def action_help(self) -> None:
         self.app.push_screen(HelpScreen(list(self.BINDINGS)))

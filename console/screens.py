@@ -17,7 +17,13 @@ TUNING_HELP = (
     "Sonar fan: first returns green (inliers) and red (outliers); yellow the accepted fit "
     "(red if rejected), cyan the desired wall (x_d, psi_d); o adds least squares (magenta) "
     "and Hough (blue) with their x and psi in the legend above the fan.\n"
-    "ctrl+p opens the command palette (every action, plus 'set <key>')."
+    "Tuning session: every setpoint or gain change starts a segment; g shows the segments side "
+    "by side in the fan's place (what differs from the first, RMS/max error after 5 s, "
+    "settling, overshoot, effort, saturation, fixes rejected). t / T step the selected setpoint "
+    "up / down (x_d 0.5 m, psi_d 10 deg, z_d 0.25 m, ydot_d 0.05 m/s), hold 20 s and return; "
+    "the core refuses it unless SERVOING or nearer than the standoff. The error plots shade the "
+    "paper's bounds; b cycles their scale: auto, the bounds, the last segment.\n"
+    "ctrl+p opens the command palette (every action, plus 'set <key>' and 'step test <key>')."
 )
 
 

@@ -233,6 +233,66 @@ async def test_help_screen_lists_every_binding(core):
         await app.action_quit()
 
 
+def _tuning(tel) -> dict:
+    return (tel or {}).get("tuning") or {}
+
+
+@run_async
+async def test_tuning_panel_shows_the_segment_a_gain_change_starts(core):
+    from console.widgets.tuning import SegmentsPanel
+    app = _app(core.address)
+    main = app.main_screen
+    async with app.run_test(size=SIZE) as pilot:
+        assert await _until(pilot, lambda: main.core_state == "ok")
+        await _select(pilot, main, KX)
+        await type_value(pilot, "0.85")
+        assert await _until(pilot, lambda: any(r["changes"].get("kx") == 0.85 and r["open"]
+                                               for r in _tuning(main.telemetry).get("segments", [])))
+        await press(pilot, "g")  # the segments take the fan's place
+        box, panel = app.query_one("#segments-box"), app.query_one(SegmentsPanel)
+        assert box.display and not app.query_one("#fan").display
+        assert await _until(pilot, lambda: "kx=0.85" in panel.text.plain)
+        rows = panel.text.plain.split("\n")
+        kx_row = next(r for r in rows if r.split()[:1] == ["kx"])
+        assert kx_row.split()[-1] == "0.85"  # the open segment, on the right
+        seg = _tuning(core.telemetry(fresh_after=main.telemetry["t"]))["segments"][-1]
+        assert seg["changes"]["kx"] == 0.85 and seg["cause"].endswith("kx=0.85")
+        await press(pilot, "g", "r")  # the fan back; gains back to the start values
+        assert await _until(pilot, lambda: main.telemetry["gains"]["kx"] == 0.7)
+        assert app.query_one("#fan").display and not box.display
+        await app.action_quit()
+
+
+@run_async
+async def test_step_key_starts_a_step_test_on_the_core(core):
+    app = _app(core.address)
+    main = app.main_screen
+    async with app.run_test(size=SIZE) as pilot:
+        assert await _until(pilot, lambda: main.core_state == "ok")
+        if not main.telemetry["armed"]:
+            await press(pilot, "a")
+        assert await _until(pilot, lambda: main.telemetry["mode"] == "SERVOING", 30)
+        await _select(pilot, main, KX)
+        await press(pilot, "t")  # a gain selected: nothing sent
+        assert "kx is a gain; select a setpoint" in main.message.plain
+        await _select(pilot, main, 0)  # x_d
+        await press(pilot, "t")
+        assert await _until(pilot, lambda: (main.last_ack or {}).get("op") == "step")
+        assert main.last_ack == {"ok": True, "op": "step", "applied": {
+            "key": "x_d", "from": 2.5, "to": 3.0, "hold_s": 20.0}}
+        tel = core.telemetry(fresh_after=main.telemetry["t"])
+        assert tel["setpoint"]["x_d"] == 3.0 and _tuning(tel)["step"]["state"] in ("applied", "holding")
+        assert "step test: x_d 2.5 -> 3 for 20 s" in main.message.plain
+        # STOP aborts it: the core returns x_d, and the console says so
+        await press(pilot, "ctrl+x")
+        assert await _until(pilot, lambda: _tuning(main.telemetry)["step"].get("state") == "aborted")
+        assert await _until(pilot, lambda: main.telemetry["setpoint"]["x_d"] == 2.5)
+        assert "ABORTED mode FAILSAFE" in main.message.plain
+        await press(pilot, "a")
+        assert await _until(pilot, lambda: main.telemetry["armed"] is True)
+        await app.action_quit()
+
+
 @run_async
 async def test_core_lost_is_shown_and_a_restarted_core_is_picked_up(tmp_path):
     address = f"tcp://127.0.0.1:{free_port_pair()}"

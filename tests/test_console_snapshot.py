@@ -297,6 +297,46 @@ def test_change_label_made_now_is_whole(recording):
     _run(recording, (160, 50), body)
 
 
+def test_plot_scale_key_fixes_the_plots_to_the_paper_bounds_and_shades_them(recording):
+    """b: auto -> bounds (half-scale 1.5 x the bound, the band shaded) -> segment -> auto."""
+    from console.widgets.plots import BAND_BG
+
+    async def body(app, pilot):
+        plots = app.query_one("#plots")
+        assert plots.scale == "auto" and "\u00b11.63 m" in " ".join(_rows(plots))
+        await pilot.press("b")
+        await pilot.pause()
+        rows = _rows(plots)
+        assert plots.scale == "bounds" and "auto" not in plots.border_title
+        for half in ("\u00b10.075 m", "\u00b17.5 \u00b0", "\u00b10.045 m", "\u00b10.0075 m/s"):
+            assert any(half in r for r in rows), half
+        shaded = [y for y in range(plots.size.height)
+                  if any(seg.style and seg.style.bgcolor and seg.style.bgcolor.name == BAND_BG.replace(" ", "")
+                         for seg in plots.render_line(y))]
+        # each trace is 2 rows of 4 dots: both cell centres (0.57 x the half-scale) lie
+        # inside the bound (1 / 1.5 of it); the change-label row is not a trace
+        assert shaded == list(range(8))
+        await pilot.press("b", "b")
+        assert plots.scale == "auto"
+    _run(recording, (160, 50), body)
+
+
+def test_segments_panel_fits_every_layout(recording):
+    """g: the segments in the fan's place; no line wider than the panel at any size."""
+    from console.widgets.tuning import SegmentsPanel
+
+    for size in ((160, 50), (120, 40), (80, 24)):
+        async def body(app, pilot, size=size):
+            await pilot.press("g")
+            await pilot.pause()
+            panel = app.query_one(SegmentsPanel)
+            lines = panel.text.plain.split("\n")
+            assert lines[0].split() == ["segment", "#0*"] and "start" in lines[1]
+            assert max(cell_len(ln) for ln in lines) <= panel.size.width, size
+            assert _rows(panel) == [ln.rstrip() for ln in lines]
+        _run(recording, size, body)
+
+
 def test_recorded_fix_is_drawn_where_the_fan_geometry_puts_it(recording):
     """The wall line of the fix passes through the fan at the fix's range on the centre beam."""
     from console.widgets.sonar import FanGeometry, wall_line_points

@@ -2,7 +2,11 @@
 
 Each trace is a band of rows; each cell holds a 2 x 4 braille dot matrix, so a band of h rows
 and w columns draws 2w x 4h dots. Setpoint and gain changes are marked with a vertical line
-across every band and labelled in the first. Drawn with Textual's line API (``render_line``
+across every band and labelled in the first. The paper's bound of each error (telemetry
+``tuning.bounds``, core.tuning) is shaded behind its trace; the scale (:data:`SCALES`) is the
+window's largest error ("auto"), 1.5 times the bound ("bounds"), or the largest error since
+the last segment started ("segment": centimetre errors visible after a large transient).
+Drawn with Textual's line API (``render_line``
 returns Strips): a plot is a dot image, not text to lay out.
 """
 from __future__ import annotations
@@ -27,6 +31,12 @@ AXIS_STYLE = Style(color="rgb(70,70,70)")
 MARK_STYLE = Style(color="rgb(255,60,60)")
 DIM = Style(color="rgb(150,150,150)")
 LABEL_W = 22
+BAND_BG = "rgb(28,44,28)"
+#: the bound of each trace, by its key in telemetry ``tuning.bounds``
+BOUND_AXIS = {"e_x": "x", "e_psi_deg": "psi", "e_z": "z", "e_ydot": "ydot"}
+#: the plots' scales, in the order the scale key cycles them
+SCALES = ("auto", "bounds", "segment")
+BOUNDS_SCALE = 1.5  # "bounds": the half-scale is this times the bound
 
 
 class ErrorPlots(Widget):
@@ -52,6 +62,24 @@ class ErrorPlots(Widget):
         self.marks: deque[tuple[float, str]] = deque(maxlen=50)
         self._strips: list[Strip] = []
         self._dirty = True
+        #: the bound of each axis (x, psi, z, ydot), shaded; None: no band
+        self.bounds: dict | None = None
+        #: one of SCALES
+        self.scale = "auto"
+        #: core time the last segment started ("segment" scale)
+        self.segment_t: float | None = None
+
+    def set_view(self, bounds: dict | None = None, scale: str | None = None,
+                 segment_t: float | None = None) -> None:
+        """Change the band, the scale or the last segment's start; redrawn if one changed."""
+        new = (bounds if bounds is not None else self.bounds, scale or self.scale,
+               segment_t if segment_t is not None else self.segment_t)
+        if new != (self.bounds, self.scale, self.segment_t):
+            self.bounds, self.scale, self.segment_t = new
+            self._dirty = True
+            self._drawn_t = -math.inf
+            if self._built_size is not None:
+                self._redraw()
 
     def add(self, t: float, errors: dict) -> None:
         if self.t and t < self.t[-1]:  # core restarted: time went back, start afresh
@@ -135,7 +163,14 @@ class ErrorPlots(Widget):
         for k, (key, label, unit, min_half) in enumerate(TRACES):
             vals = np.asarray(self.v[k])[sel]
             fin = np.isfinite(vals)
+            bound = (self.bounds or {}).get(BOUND_AXIS[key])
             half = max(min_half, float(np.abs(vals[fin]).max()) * 1.1) if fin.any() else min_half
+            if self.scale == "bounds" and bound:
+                half = BOUNDS_SCALE * bound
+            elif self.scale == "segment" and self.segment_t is not None:
+                since = fin & (t[sel] >= self.segment_t)
+                floor = 0.25 * bound if bound else 0.1 * min_half
+                half = max(floor, float(np.abs(vals[since]).max()) * 1.1) if since.any() else half
             dots = np.zeros((R, 2 * pw), dtype=bool)
             if fin.any():
                 ys = np.full(len(vals), -1)
@@ -172,6 +207,9 @@ class ErrorPlots(Widget):
                 starts = [0, *cut.tolist()]
                 ends = [*cut.tolist(), pw]
                 styles = (AXIS_STYLE, TRACE_STYLES[k], MARK_STYLE)
+                centre = half - (4 * row + 1.5) / max(R - 1, 1) * 2 * half  # value mid-cell
+                if bound and abs(centre) <= bound:  # inside the paper's bound: shaded
+                    styles = tuple(st + Style(bgcolor=BAND_BG) for st in styles)
                 for s0, e0 in zip(starts, ends):
                     segs.append(Segment(line[s0:e0], styles[int(cls[s0])]))
                 strips.append(Strip(segs, W))
