@@ -80,7 +80,8 @@ CORNER_ANGLE_DEG = (60.0, 120.0)   # a second wall at this angle to the first is
 CORNER_END_TOL_M = 0.5             # a corner lies within this of the wall's visible end
 CORNER_GAP_M = 0.5                 # and the new wall's returns start within this of it
 WALL_END_HOLD_INSIDE_M = 0.2       # WALL END holds the end this much inside the look-ahead
-END_SEEN_FIXES = 2                 # WALL END needs the end near in this many fixes in a row
+END_SEEN_FIXES = 3                 # WALL END needs the end near in this many fixes in a row
+END_AGREE_M = 0.3                  # ... each within this of the one before (a real end stays put)
 END_CLEAR_FIXES = 3                # WALL END is left after this many fixes without the end near
 CORNER_DONE_DEG = 5.0              # the turn is done when |psi - psi_d| is below this
 TOO_NEAR_HYSTERESIS_M = 0.2        # TOO NEAR is left beyond min_standoff_m + this
@@ -526,6 +527,7 @@ class Engine:
         ``CORNER_END_TOL_M``), its own returns starting at the corner (within
         ``CORNER_GAP_M``), and no nearer than the standoff."""
         side = self._travel()
+        prev_end = self._end_ahead
         self._end_ahead, self._corner, self._candidate = None, None, None
         self._end_clear += 1
         if side == 0:
@@ -540,8 +542,9 @@ class Engine:
                 and self._end_ahead <= self.config.wall_end_lookahead_m + WALL_END_HYSTERESIS_M):
             self._end_clear = 0
         look = self.config.wall_end_lookahead_m
-        self._end_near = self._end_near + 1 if (self._end_ahead is not None
-                                                and self._end_ahead <= look) else 0
+        near = self._end_ahead is not None and self._end_ahead <= look
+        agrees = prev_end is not None and near and abs(self._end_ahead - prev_end) <= END_AGREE_M
+        self._end_near = self._end_near + 1 if agrees else (1 if near else 0)
         a0, a1 = (math.radians(a) for a in CORNER_ANGLE_DEG)
         reach = hi if side > 0 else -lo
         for ln in fix.others:

@@ -25,6 +25,9 @@ ON_LINE_TOLS = 3.0
 END_BEAMS = 3
 #: a beam's hit on the extended line must lie at least this far past the end, m
 END_MARGIN_M = 0.1
+#: beams meeting the extended line more obliquely than this tell nothing about an end (weak
+#: grazing returns go missing where the wall goes on), deg from the wall's normal
+END_MAX_INCIDENCE_DEG = 60.0
 #: the extent leaves out this many extreme inliers at each end (stray returns on the line)
 EXTENT_TRIM = 2
 
@@ -124,8 +127,9 @@ def ends_seen(n: np.ndarray, c: float, extent: tuple[float, float], ranges: np.n
     the extended line inside ``[r_min, r_max]`` all miss it: no return there (absent), or a
     first return off the line or on another fitted line (something else, e.g. the wall
     across a corner, which near the corner is hardly nearer than the extended line).
-    Beams whose ray would meet the line out of range, or no beams past the end at all (the
-    line runs to the edge of the fan), tell nothing: not seen.
+    Beams whose ray would meet the line out of range or more obliquely than
+    ``END_MAX_INCIDENCE_DEG`` (grazing returns go missing where the wall goes on), or no
+    beams past the end at all (the line runs to the edge of the fan), tell nothing: not seen.
     """
     if not (math.isfinite(extent[0]) and math.isfinite(extent[1])):
         return False, False
@@ -135,7 +139,7 @@ def ends_seen(n: np.ndarray, c: float, extent: tuple[float, float], ranges: np.n
     with np.errstate(divide="ignore", invalid="ignore"):
         rho = np.where(nd > 1e-3, c / nd, math.inf)
     s_hit = rho * (d @ a)
-    usable = (rho >= r_min) & (rho <= r_max)
+    usable = (rho >= r_min) & (rho <= r_max) & (nd >= math.cos(math.radians(END_MAX_INCIDENCE_DEG)))
     off = ~(np.abs(ranges - rho) <= ON_LINE_TOLS * tol)   # NaN range (absent) counts as off
     seen = []
     for side, lim in ((-1, extent[0]), (1, extent[1])):
