@@ -270,7 +270,7 @@ def parse_scenario(text: str, name: str, source: str) -> Scenario:
     if settle >= dur:
         raise _err(source, "run", "settle_s", f"{settle:g} s must be less than duration_s {dur:g} s")
     kw["settle_s"] = settle
-    kw["corner_settle_s"] = _num(source, "run", "corner_settle_s", run.get("corner_settle_s", 40.0),
+    kw["corner_settle_s"] = _num(source, "run", "corner_settle_s", run.get("corner_settle_s", min(40.0, dur / 3.0)),
                                  0.0, dur, unit="s")
     kw["world"] = _parse_world(source, data.get("world", {}))
     kw["modes"] = _parse_modes(source, data.get("modes", {}))
