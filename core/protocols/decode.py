@@ -25,7 +25,6 @@ import select
 import stat
 import json
 import math
-import struct
 import sys
 from datetime import datetime
 from pathlib import Path
