@@ -511,3 +511,30 @@ def test_report_sends_distance_sensor_named_values_and_mode_statustext(pair):
     finally:
         gcs.close()
         tap.close()
+
+
+def test_every_engine_mode_reaches_the_ground_station_as_its_own_ss_mode_code(clocked_pair):
+    """WALL END, CORNER and TOO NEAR went out as 99 ('unknown') before they had codes."""
+    from core.drivers.mavlink import MODE_CODES
+    from core.engine import MODES
+    from core.messages import WallStatus
+    ap, veh, clock = clocked_pair
+    assert set(MODE_CODES) == set(MODES) and len(set(MODE_CODES.values())) == len(MODES)
+    port = free_udp_port()
+    gcs = mavlink2_connection(f"udpin:127.0.0.1:{port}", source_system=255, source_component=230)
+    tap = mavlink2_connection(f"udpout:127.0.0.1:{port}", source_system=255, source_component=190)
+    ap._conn = tap  # what the driver sends goes to this ground station's socket
+    try:
+        for i, mode in enumerate(MODES):
+            ap.report(WallStatus(t=float(i), mode=mode, reason="test", x=2.0))
+            clock.advance(1.0)  # past the report period: the next mode is reported too
+        sent = []
+        while len(sent) < len(MODES):
+            m = gcs.recv_match(type="NAMED_VALUE_FLOAT", blocking=True, timeout=2)
+            assert m is not None, sent
+            if m.name == "SS_MODE":
+                sent.append(m.value)
+        assert sent == [float(MODE_CODES[m]) for m in MODES] and 99.0 not in sent
+    finally:
+        gcs.close()
+        tap.close()
