@@ -59,7 +59,11 @@ DEVICES = ("dvl", "gyro", "attitude", "depth", "sonar")
 UNKNOWN, DEBUG, INFO, WARNING, ERROR, FATAL = range(6)
 ALERT_LEVELS = {"debug": DEBUG, "info": INFO, "warn": WARNING, "warning": WARNING,
                 "error": ERROR, "alarm": ERROR, "fatal": FATAL}
-MODE_LEVELS = {"FAILSAFE": ERROR, "LOST WALL": WARNING}
+#: a mode change's log level, as the engine's alert for it (core.engine): WALL END (the vehicle
+#: stops short of the end, the operator decides what next), TOO NEAR and LOST WALL warn,
+#: FAILSAFE is an error, CORNER (turned on its own) and the happy-path modes are info
+MODE_LEVELS = {"FAILSAFE": ERROR, "LOST WALL": WARNING, "WALL END": WARNING, "TOO NEAR": WARNING,
+               "CORNER": INFO, "DISARMED": INFO, "SEARCHING": INFO, "SERVOING": INFO}
 #: Damaged-line warnings printed by ``sonarservo export`` before only a count is (a cut end
 #: is always printed).
 MAX_WARNINGS_SHOWN = 20

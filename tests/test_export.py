@@ -367,3 +367,15 @@ def test_core_session_recorded_with_record_exports_to_mcap(tmp_path):
         for _, channel, _ in make_reader(fh).iter_messages():
             counts[channel.topic] = counts.get(channel.topic, 0) + 1
     assert counts["/sonarservo/tick"] == 200 and counts["/sonarservo/fix"] == len(fixes)
+
+
+def test_every_engine_mode_change_gets_its_own_foxglove_log_level():
+    """WALL END, CORNER and TOO NEAR were logged as info like any unknown mode."""
+    from core.engine import MODES
+    from core.export import ERROR, INFO, MODE_LEVELS, WARNING, mode_log
+    assert set(MODE_LEVELS) == set(MODES)
+    want = {"FAILSAFE": ERROR, "LOST WALL": WARNING, "WALL END": WARNING, "TOO NEAR": WARNING,
+            "CORNER": INFO, "SERVOING": INFO}
+    for to, level in want.items():
+        log = mode_log({"from": "SERVOING", "to": to, "reason": "why"}, 1_000, "rec.jsonl", 7)
+        assert log["level"] == level and log["message"] == f"SERVOING -> {to}: why", to
