@@ -3,6 +3,11 @@
 The link clock is simulation time. Samples are collected as the simulator produces them (so
 health reflects arrival even before the core polls) and handed out by :meth:`SimLink.poll`,
 oldest first, stamped with their measurement time.
+
+With a :class:`sim.faults.FaultInjector` (``faults``), every sample passes through its
+``filter`` on the way (blackouts, invalid flags, spikes, a garbled serial line, clutter),
+an unplugged device reads ``connected = False``, and the thruster and current faults are
+set on the simulator before each ``advance`` (so they change on control-period boundaries).
 """
 from __future__ import annotations
 
@@ -32,9 +37,12 @@ class SimLink:
         Window over which :meth:`health` measures each device's rate, s.
     stale_s : dict or None
         Per-device stale timeouts overriding :data:`STALE_S`.
+    faults : sim.faults.FaultInjector or None
+        Faults applied to what the core receives (module docstring).
     """
 
-    def __init__(self, simulator: Simulator, window_s: float = 2.0, stale_s: dict | None = None):
+    def __init__(self, simulator: Simulator, window_s: float = 2.0, stale_s: dict | None = None,
+                 faults=None):
         if not isinstance(simulator, Simulator):
             raise ValueError(f"simulator: expected sim.simulator.Simulator, got {type(simulator).__name__}")
         if not (isinstance(window_s, (int, float)) and window_s > 0):
@@ -50,6 +58,7 @@ class SimLink:
         self._times: dict[str, deque[float]] = {name: deque() for name in STALE_S}
         self._last: dict[str, float] = {}
         self._closed = False
+        self.faults = faults
 
     # ---------------------------------------------------------------- clock and stepping
     def now(self) -> float:
@@ -71,11 +80,15 @@ class SimLink:
             raise ValueError(f"advance: dt={dt!r} s is not a whole number of {self.sim.dt_ms} ms ticks")
         if self._closed:
             raise RuntimeError("advance: link is closed")
+        if self.faults is not None:
+            self.faults.before_step(self.sim, self.sim.t)
         self.sim.step(n)
         self._collect()
 
     def _collect(self) -> None:
         new = self.sim.drain()
+        if self.faults is not None and new:
+            new = self.faults.filter(new)
         if not new:
             return
         for s in new:
@@ -137,9 +150,11 @@ class SimLink:
                 rate = len(times) / span if span > 0 else 0.0
             last = self._last.get(name)
             age = math.inf if last is None else max(0.0, now - last)
-            out[name] = LinkHealth(name, rate, age, 0, age > self.stale_s[name],
-                                   connected=not self._closed,
-                                   detail="closed" if self._closed else "")
+            unplugged = self.faults is not None and self.faults.disconnected(name, now)
+            errors = self.faults.stats["decode_errors"] if self.faults is not None and name == "gyro" else 0
+            out[name] = LinkHealth(name, rate, age, errors, age > self.stale_s[name],
+                                   connected=not (self._closed or unplugged),
+                                   detail="closed" if self._closed else ("unplugged" if unplugged else ""))
         return out
 
     def close(self) -> None:

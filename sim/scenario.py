@@ -34,6 +34,9 @@ tables or keys, and bad values, raise :class:`ScenarioError` naming the file, ta
 [modes]     wall_end = "hold"  corner = "turn"  failsafe = "zero"   # core.engine.EngineConfig
             wall_end_lookahead_m = 1.5  min_standoff_m = 1.0  lost_hold_s = 10.0  lost_failsafe_s = 30.0
 [run]       corner_settle_s = 40.0   # per-straight metrics start this long after each corner
+[contact]   solid = true  hull_radius_m = 0.15  hull_half_axis_m = 0.20   # sim.world, docs/SIMULATOR.md
+[[faults]]  kind = "sonar_blackout"  start_s = 60.0  duration_s = 8.0   # sim.faults (kinds, keys)
+            rearm_after_s = 2.0   # optional: the operator re-arms this long after it clears
 ```
 
 The default world is a straight wall facing north (normal 0 deg) through the origin, 30 m
@@ -52,8 +55,9 @@ from typing import Any
 
 import numpy as np
 
-from core.control import GAIN_BOUNDS, SETPOINT_BOUNDS, Gains, NominalModel, Setpoint
-from core.validate import bounded, choice, integer, number
+from core.control import (DEFAULT_STANDOFF_M, GAIN_BOUNDS, SETPOINT_BOUNDS, Gains, NominalModel,
+                          Setpoint, check_standoff)
+from core.validate import bounded, choice, flag, integer, number
 
 LEVER_X = 0.35
 WALL_HALF_LENGTH_M = 15.0
@@ -202,6 +206,8 @@ class Scenario:
                                                  "depth_m": FLOOR_DEPTH_M, "posts": ()})
     modes: dict = field(default_factory=dict)
     corner_settle_s: float = 40.0
+    contact: dict = field(default_factory=dict)
+    faults: tuple = ()
 
 
 _TABLES = {
@@ -217,6 +223,8 @@ _TABLES = {
     "schedule": None,
     "world": {"kind", "length_m", "width_m", "depth_m", "start_wall", "start_along_m", "posts"},
     "modes": set(MODE_KEYS),
+    "contact": {"solid", "hull_radius_m", "hull_half_axis_m"},
+    "faults": None,
 }
 
 
@@ -247,9 +255,9 @@ def parse_scenario(text: str, name: str, source: str) -> Scenario:
     for table, body in data.items():
         if table not in _TABLES:
             raise _err(source, table, None, f"unknown table; known: {', '.join(sorted(_TABLES))}")
-        if table == "schedule":
+        if table in ("schedule", "faults"):
             if not isinstance(body, list):
-                raise _err(source, table, None, "must be an array of tables ([[schedule]])")
+                raise _err(source, table, None, f"must be an array of tables ([[{table}]])")
             continue
         if not isinstance(body, dict):
             raise _err(source, table, None, "must be a table")
@@ -281,6 +289,10 @@ def parse_scenario(text: str, name: str, source: str) -> Scenario:
             sp = sp.with_key(k, number(k, v))
         except ValueError as exc:
             raise _located(source, "setpoint", exc) from None
+    try:  # the engine refuses an x_d inside its standoff: say so here, naming the key
+        check_standoff(sp.x_d, kw["modes"].get("min_standoff_m", DEFAULT_STANDOFF_M))
+    except ValueError as exc:
+        raise _located(source, "setpoint", exc) from None
     kw["setpoint"] = sp
     g = Gains()
     for k, v in data.get("gains", {}).items():
@@ -348,6 +360,24 @@ def parse_scenario(text: str, name: str, source: str) -> Scenario:
                 raise _located(source, tbl, exc) from None
         items.append(ScheduleItem(t_s, vals))
     kw["schedule"] = tuple(sorted(items, key=lambda it: it.t_s))
+    from sim.faults import parse_faults
+    try:
+        kw["faults"] = parse_faults(data.get("faults", []), dur)
+    except ValueError as exc:  # "faults #i: key: why" -> "[faults #i] key: why"
+        where, _, why = str(exc).partition(": ")
+        raise ScenarioError(f"{source}: [{where}] {why}") from None
+    c = data.get("contact", {})
+    contact = {}
+    try:
+        if "solid" in c:
+            contact["solid"] = flag("solid", c["solid"])
+        if "hull_radius_m" in c:
+            contact["hull_radius_m"] = bounded("hull_radius_m", c["hull_radius_m"], 0.0, 2.0, True, "m")
+        if "hull_half_axis_m" in c:
+            contact["hull_half_axis_m"] = bounded("hull_half_axis_m", c["hull_half_axis_m"], 0.0, 5.0, unit="m")
+    except ValueError as exc:
+        raise _located(source, "contact", exc) from None
+    kw["contact"] = contact
     return Scenario(name=name, source=source, **kw)
 
 
@@ -490,8 +520,12 @@ def build(sc: Scenario, seed: int | None = None):
     sim_seed = int(ss_sim.generate_state(1)[0])
     sonar_cfg = {"rate_hz": sc.sonar["rate_hz"], "range_max": sc.sonar["range_m"], "bin_m": sc.sonar["bin_m"]}
     simulator = Simulator(params, world, initial_pose(sc), np.zeros(6), sim_seed,
-                          sonar_config=sonar_cfg)
-    link = SimLink(simulator)
+                          sonar_config=sonar_cfg, **sc.contact)
+    injector = None
+    if sc.faults:
+        from sim.faults import FaultInjector
+        injector = FaultInjector(sc.faults, simulator.rng("outliers"))
+    link = SimLink(simulator, faults=injector)
     nominal = NominalModel.from_params(make_params())  # the controller knows the reference set only
     if sc.model_error > 0:
         nominal = nominal.perturbed(sc.model_error, np.random.default_rng(ss_model))

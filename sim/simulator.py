@@ -17,6 +17,14 @@ feed :data:`RNG_STREAMS`:
 
 so adding or removing one source never shifts another's stream: a run is bitwise repeatable
 for a seed on one machine.
+
+Solid walls (docs/SIMULATOR.md "Contact"): after every physics tick the hull capsule
+(:data:`sim.world.HULL_RADIUS_M`, :data:`sim.world.HULL_HALF_AXIS_M`) is checked against every
+wall and post (:func:`sim.world.hull_contact`). A contact is resolved by projection: CO is moved
+out along the contact normal by the penetration and the velocity component into the obstacle
+is removed (a perfectly inelastic, frictionless contact). The vehicle therefore never passes
+through a wall; each contact is logged (:attr:`Simulator.contacts`, the deepest penetration
+before projection in :attr:`Simulator.deepest_penetration_m`).
 """
 from __future__ import annotations
 
@@ -31,10 +39,10 @@ import numpy as np
 
 from core.fossen import SONAR_LEVER_ARM
 from core.messages import SonarFrame, WallTruth
-from sim.dynamics import ACTUATED, HULL_STATIONS, VehicleModel, J1
+from sim.dynamics import ACTUATED, HULL_STATIONS, P_VC, VehicleModel, J1
 from sim.params import make_params
 from sim.waves import WaveComponents
-from sim.world import World
+from sim.world import HULL_HALF_AXIS_M, HULL_RADIUS_M, World, hull_contact
 
 RNG_STREAMS = ("waves", "sonar", "navigation", "scatter", "outliers")
 
@@ -137,7 +145,8 @@ class Simulator:
                  sensors_config: Any = None, sonar_config: Any = None, dt: float | None = None,
                  thruster_lag: bool = True, lever_arm=SONAR_LEVER_ARM, wave_point: str = "mean",
                  thrusters: ThrusterShape | None = None, hull_length_m: float | None = None,
-                 hull_stations: int = HULL_STATIONS):
+                 hull_stations: int = HULL_STATIONS, hull_radius_m: float = HULL_RADIUS_M,
+                 hull_half_axis_m: float = HULL_HALF_AXIS_M, solid: bool = True):
         if not isinstance(world, World):
             raise ValueError(f"world: expected sim.world.World, got {type(world).__name__}")
         if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
@@ -191,6 +200,18 @@ class Simulator:
             self._next_capture_ms = 0.0
         self._pending: deque[tuple[int, SonarFrame]] = deque()
         self._out: list = []
+        from core.validate import bounded, flag
+        self.hull_radius_m = bounded("hull_radius_m", hull_radius_m, 0.0, 2.0, lo_open=True, unit="m")
+        self.hull_half_axis_m = bounded("hull_half_axis_m", hull_half_axis_m, 0.0, 5.0, unit="m")
+        self.solid = flag("solid", solid)
+        #: contact events: (t, obstacle, deepest penetration of the event m), in order
+        self.contacts: list[list] = []
+        self.deepest_penetration_m = 0.0
+        self.contact_ticks = 0
+        self._in_contact = False
+        #: thruster fault (sim.faults): per-axis gain, stuck mask and stuck values (None: none)
+        self._thr_fault: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._current0 = world.current.velocity_ned()
         self._after_tick()
 
     # ------------------------------------------------------------------ construction helpers
@@ -328,9 +349,32 @@ class Simulator:
             return
         self.saturated = np.abs(tau) > self._tau_max
         self._tau_cmd[:] = sat
+        self._last_sat = sat
         tau6 = np.zeros(6)
-        tau6[list(ACTUATED)] = sat if self._thr_ideal else self.thrusters.apply(sat, self._tau_max)
+        act = sat if self._thr_ideal else self.thrusters.apply(sat, self._tau_max)
+        if self._thr_fault is not None:
+            gain, stuck, value = self._thr_fault
+            act = np.where(stuck, value, act * gain)
+        tau6[list(ACTUATED)] = act
         self._model.set_command(tau6)
+
+    # ------------------------------------------------------------------ faults (sim.faults)
+    def set_thruster_fault(self, gain=None, stuck=None, value=None) -> None:
+        """A thruster fault from the next :meth:`set_tau` on: per axis X, Y, Z, N the produced
+        thrust target is ``gain`` x the shaped command, or ``value`` (N, N m) where ``stuck``.
+        ``set_thruster_fault()`` clears it."""
+        if gain is None and stuck is None:
+            self._thr_fault = None
+            return
+        g = _vec("thruster fault gain", np.ones(4) if gain is None else gain, 4)
+        st = np.asarray(np.zeros(4, bool) if stuck is None else stuck, dtype=bool).reshape(4)
+        v = _vec("thruster fault value", np.zeros(4) if value is None else value, 4)
+        self._thr_fault = (g, st, v)
+
+    def set_current(self, current_ned=None) -> None:
+        """The uniform current from now on, NED m/s (3,); None: back to the world's."""
+        c = self._current0 if current_ned is None else _vec("current_ned", current_ned, 3)
+        self._model.P[P_VC:P_VC + 3] = c
 
     # ------------------------------------------------------------------ stepping
     def step(self, n: int = 1) -> None:
@@ -341,7 +385,37 @@ class Simulator:
             self._model.tau6[:] = 0.0
         for _ in range(int(n)):
             self._model.step()
+            self._resolve_contact()
             self._after_tick()
+
+    def _resolve_contact(self) -> None:
+        """Detect hull contact and, for solid walls, project it out (module docstring)."""
+        x = self._model.x
+        c = hull_contact(self.world, x[0:6], self.hull_radius_m, self.hull_half_axis_m)
+        if c is None:
+            self._in_contact = False
+            return
+        self.contact_ticks += 1
+        pen = c.penetration_m
+        if not self._in_contact:
+            self.contacts.append([self.t, c.obstacle, pen])
+            self._in_contact = True
+        elif pen > self.contacts[-1][2]:
+            self.contacts[-1][2] = pen
+        self.deepest_penetration_m = max(self.deepest_penetration_m, pen)
+        if not self.solid:
+            return
+        for _ in range(3):  # a corner: a second obstacle may still overlap after the first push
+            x[0:2] += c.normal * c.penetration_m
+            R = J1(x[3:6])
+            v = R @ x[6:9]
+            vn = float(v[0:2] @ c.normal)
+            if vn < 0.0:                  # moving into the obstacle: that component is lost
+                v[0:2] -= vn * c.normal
+                x[6:9] = R.T @ v
+            c = hull_contact(self.world, x[0:6], self.hull_radius_m, self.hull_half_axis_m)
+            if c is None:
+                break
 
     def _after_tick(self) -> None:
         t = self._model.t

@@ -165,3 +165,101 @@ class World:
             if d < best_d:
                 best, best_d = w, d
         return best
+
+
+# --------------------------------------------------------------------------- solid walls
+#: The hull for contact: a capsule along body x, centred on CO, 0.70 m long overall (the
+#: Nessie IV envelope, sim.dynamics.HULL_LENGTH_M) with a 0.15 m radius, so its nose is at the
+#: sonar head (0.35 m ahead of CO). Its axis runs from -0.20 to +0.20 m.
+HULL_RADIUS_M = 0.15
+HULL_HALF_AXIS_M = 0.20
+#: Points along the capsule axis at which contact is evaluated (ends included): exact against a
+#: wall face (the nearest point of a segment to a plane is an end), within 5 mm at an edge.
+HULL_CONTACT_POINTS = 5
+
+
+@dataclass(frozen=True, slots=True)
+class Contact:
+    """The deepest overlap of the hull with one obstacle at one instant.
+
+    Attributes
+    ----------
+    penetration_m : float
+        How far the hull reaches into the obstacle, m (> 0).
+    normal : ndarray, shape (2,)
+        Unit push-out direction, NED (x, y): from the obstacle towards the vehicle.
+    obstacle : str
+        "wall #i" or "post #i" (1-based, in the world's order).
+    """
+
+    penetration_m: float
+    normal: np.ndarray
+    obstacle: str
+
+
+def _wall_signed_distance(w: Wall, q: np.ndarray) -> tuple[float, np.ndarray]:
+    """Signed distance of point ``q`` (2,) from the solid behind a wall face, and the unit
+    push-out direction (2,). The solid is the half-strip beyond the face (``distance <= 0``)
+    over the wall's length: a wall is the face of a solid block, passable round its ends."""
+    n, a = w.n, w.along
+    rel = q - np.asarray(w.point)
+    d = -float(n @ rel)                  # > 0 on the water side
+    s = float(a @ rel)
+    over = abs(s) - w.half_length
+    if over <= 0.0:
+        return d, -n
+    side = a if s > 0 else -a
+    if d <= 0.0:                          # beside the block, behind the face's plane
+        return over, side
+    r = math.hypot(d, over)               # round the edge
+    return r, (-n * d + side * over) / r
+
+
+def hull_axis(eta: np.ndarray, half_axis_m: float = HULL_HALF_AXIS_M,
+              n_points: int = HULL_CONTACT_POINTS) -> np.ndarray:
+    """Points along the hull capsule's axis, NED (x, y), shape (n_points, 2), from the pose
+    of CO ``eta`` (6,) (horizontal: walls and posts are vertical, through the full depth)."""
+    c, s = math.cos(float(eta[5])), math.sin(float(eta[5]))
+    ct = math.cos(float(eta[4]))           # pitch shortens the horizontal projection
+    xi = np.linspace(-half_axis_m, half_axis_m, n_points) * ct
+    return np.column_stack([eta[0] + xi * c, eta[1] + xi * s])
+
+
+def hull_contact(world: World, eta: np.ndarray, radius_m: float = HULL_RADIUS_M,
+                 half_axis_m: float = HULL_HALF_AXIS_M) -> Contact | None:
+    """The deepest contact of the hull capsule with any wall or post, or None.
+
+    Parameters
+    ----------
+    world : World
+    eta : ndarray, shape (6,)
+        Pose of CO, NED m and rad.
+    radius_m, half_axis_m : float
+        The capsule (module constants :data:`HULL_RADIUS_M`, :data:`HULL_HALF_AXIS_M`).
+    """
+    reach = half_axis_m + radius_m
+    p = np.asarray(eta[0:2], dtype=float)
+    best: Contact | None = None
+    pts = None
+    for i, w in enumerate(world.walls):
+        if w.clearance(p) > reach and w.distance(p) > 0.0:
+            continue                      # cheap reject: CO far on the water side
+        pts = hull_axis(eta, half_axis_m) if pts is None else pts
+        for q in pts:
+            sd, nrm = _wall_signed_distance(w, q)
+            pen = radius_m - sd
+            if pen > 0.0 and (best is None or pen > best.penetration_m):
+                best = Contact(pen, nrm, f"wall #{i + 1}")
+    for i, post in enumerate(world.posts):
+        c = np.asarray(post.point, dtype=float)
+        if float(np.hypot(*(p - c))) > reach + post.radius:
+            continue
+        pts = hull_axis(eta, half_axis_m) if pts is None else pts
+        dv = pts - c
+        dist = np.hypot(dv[:, 0], dv[:, 1])
+        j = int(np.argmin(dist))
+        pen = radius_m + post.radius - float(dist[j])
+        if pen > 0.0 and (best is None or pen > best.penetration_m):
+            nrm = dv[j] / dist[j] if dist[j] > 0 else np.array([1.0, 0.0])
+            best = Contact(pen, nrm, f"post #{i + 1}")
+    return best

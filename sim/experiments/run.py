@@ -18,6 +18,13 @@ run's metrics are those over all scored stretches. ``closest_wall_m`` is the son
 closest approach to any wall face; ``fix_error_max_m`` / ``fix_error_max_deg`` compare every
 applied fix with the truth at its capture time (against the wall it matches best).
 
+Walls and posts are solid (:mod:`sim.simulator`, docs/SIMULATOR.md "Contact"): ``collisions``
+counts the hull's contact events, ``deepest_penetration_m`` is the deepest overlap before the
+contact was resolved, ``contacts`` lists the first few (time, obstacle, depth); a run with any
+contact is ``failed`` (``failure`` says why) and ``sonarservo run`` exits with status 1.
+A scenario's ``[[faults]]`` (:mod:`sim.faults`) are applied on the simulation clock; the
+injector's counters are in ``faults``.
+
 ``--record`` writes the :mod:`core.recorder` log (each fix with its first-return points);
 ``--mcap`` exports that recording for Foxglove at the end of the run (:mod:`core.export`).
 """
@@ -178,10 +185,16 @@ def _run(scenario: Any, seed: int | None, duration: float | None, record: str | 
         if best is not None:
             fix_err[0], fix_err[1] = max(fix_err[0], best[0]), max(fix_err[1], best[1])
 
+    injector = link.faults
+    mode_changes: list[list] = []   # [t, mode, reason] at each change of mode
+
     def on_tick(eng: Any) -> None:
         nonlocal k, sat_ticks
         t = eng.t
-        while sched and sched[0].t_s <= t + 1e-9:
+        if injector is not None:
+            injector.on_tick(eng, t)
+        while sched and sched[0].t_s <= t + 1e-9 and not (injector is not None
+                                                          and injector.commands_blocked(t)):
             item = sched.pop(0)
             a = eng.command({"op": "set", "values": dict(item.values)})
             if not a.get("ok"):
@@ -198,6 +211,8 @@ def _run(scenario: Any, seed: int | None, duration: float | None, record: str | 
         est = eng.estimate
         sp = eng.follower.setpoint
         tau = eng.tau.tolist()
+        if not mode_changes or mode_changes[-1][1] != eng.mode:
+            mode_changes.append([round(t, 6), eng.mode, eng.mode_reason])
         if k < n:
             rows[k] = (t, x, est.x, sp.x_d, math.degrees(psi), math.degrees(est.psi), sp.psi_d_deg,
                        z, est.z, sp.z_d, yd, est.ydot, sp.ydot_d, tau[0], tau[1], tau[2], tau[3])
@@ -282,9 +297,23 @@ def _run(scenario: Any, seed: int | None, duration: float | None, record: str | 
     end_dist = (end_wall.half_length - travel * end_wall.along_coordinate(sonar_xy(simulator.eta))
                 if not math.isinf(end_wall.half_length) else math.inf)
 
+    contacts = simulator.contacts
+    failure = None
+    if contacts:
+        c0 = contacts[0]
+        failure = (f"collision: the hull touched {c0[1]} at {c0[0]:.2f} s "
+                   f"({len(contacts)} contact{'s' if len(contacts) != 1 else ''}, deepest "
+                   f"{simulator.deepest_penetration_m * 1000:.1f} mm)")
     summary = {
         "scenario": sc.name, "seed": seed, "duration_s": dur, "settle_s": settle,
         "defaults_file": defaults_file,
+        "failed": failure is not None, "failure": failure,
+        "collisions": len(contacts),
+        "deepest_penetration_m": simulator.deepest_penetration_m,
+        "contact_time_s": simulator.contact_ticks * simulator.dt,
+        "contacts": [{"t": c[0], "obstacle": c[1], "penetration_m": c[2]} for c in contacts[:10]],
+        "faults": dict(injector.stats) if injector is not None else None,
+        "mode_changes": mode_changes[:200],
         **overall,
         "min_wall_distance_m": float(rows[:, 1].min()) if len(rows) else math.nan,
         "closest_wall_m": closest[0],
@@ -343,6 +372,7 @@ def format_summary(s: dict) -> str:
         f"  closest to wall {s['min_wall_distance_m']:.2f} m; fixes {s['fixes_accepted']} accepted, "
         f"{s['fixes_rejected']} rejected; saturated {s['saturation_fraction'] * 100:.1f} % of ticks; "
         f"final mode {s['final_mode']}",
+        f"  collisions {s['collisions']}" + (f" (FAILED: {s['failure']})" if s['failed'] else ""),
         f"  wall time {s['wall_time_s']:.2f} s = {s['realtime_factor']:.0f}x real time "
         f"(CPU {s['cpu_time_s']:.2f} s = {s['realtime_factor_cpu']:.0f}x)",
     ]
@@ -392,6 +422,7 @@ def main(argv: list[str] | None = None) -> int:
                            defaults_file=dfile, mcap=args.mcap)
         if args.csv:
             write_csv(args.csv, res["series"], res["modes"])
+        failed = bool(res["summary"].get("failed"))
     except (ScenarioError, ValueError) as exc:
         print(f"sonarservo run: {exc}", file=sys.stderr)
         return 2
@@ -411,6 +442,9 @@ def main(argv: list[str] | None = None) -> int:
             except OSError as exc:
                 print(f"sonarservo run: --json: cannot write {args.json!r}: {exc}", file=sys.stderr)
                 return 2
+    if failed:
+        print(f"sonarservo run: the run failed: {s['failure']}", file=sys.stderr)
+        return 1
     return 0
 
 

@@ -1,0 +1,397 @@
+"""Fault injection for simulated runs: a scenario's ``[[faults]]``, applied on the simulation clock.
+
+Each fault has a ``kind``, a ``start_s`` and a ``duration_s`` (active over
+``[start_s, start_s + duration_s)``), the keys of its kind (:data:`FAULT_KINDS`, validated by
+:func:`parse_faults` with :mod:`core.validate`), and optionally ``rearm_after_s``: the
+operator re-arms this long after the fault has cleared if the engine is then in FAILSAFE
+(retried once a second for 10 s), as an operator acknowledging a failsafe would.
+
+=====================  ===========================================================================
+kind                   what reaches the engine (docs/SCENARIOS.md "Faults")
+=====================  ===========================================================================
+sonar_blackout         no sonar frames (the head goes silent; its link stays up)
+clutter_storm          every frame gets ``blobs`` bright patches (``level`` 0-255, ``size_m``
+                       across) at random ranges and bearings: fish, bubbles, a passing hull
+dvl_lock_loss          DVL samples ``valid = False``, velocities NaN (bottom lock lost)
+gyro_invalid           gyro samples with the BIT flag ``valid = False``
+depth_spikes           each depth sample, with ``probability``, off by +-``magnitude_m``
+serial_garbage         the gyro's serial line: every record is encoded with the real DSP-3000
+                       codec, ``bytes_per_s`` random bytes are spliced into the stream and each
+                       byte flipped with ``flip_probability``; what the real streaming decoder
+                       (:class:`core.protocols.dsp3000.Dsp3000Stream`) makes of it is delivered
+                       (lost records, and corrupted digits that still decode); decode errors
+                       show in the gyro's link health
+unplugged              ``device`` (dvl, gyro, attitude, depth, sonar): its samples stop and its
+                       link health reads ``connected = False`` ("unplugged")
+thruster               ``axis`` (X, Y, Z, N): ``mode`` "weak" (thrust x ``gain``) or "stuck"
+                       (held at the command it had when the fault began)
+current_surge          ``speed_mps`` towards ``direction_deg`` added to the current
+console_disconnect     lockstep runs have no console: the command channel goes silent (the
+                       scenario's ``[[schedule]]`` changes due in the window arrive when it
+                       reconnects). A ``sonarservo core`` losing its console is a process-lifetime
+                       matter (core.lifetime, tests/test_core_faults.py)
+command_flood          ``rate_hz`` messages/s from ``clients`` local clients, a mix of nested JSON,
+                       non-JSON, unknown ops, an x_d inside the standoff and harmless sets, through
+                       the channel's own path: :func:`core.channel.parse_command`, at most
+                       :class:`core.channel.CommandBudget` ``max_commands`` per tick (fair
+                       round-robin over the clients, each holding at most ``QUEUE_LIMIT`` waiting,
+                       the rest dropped as a full socket would), each client's token bucket on
+                       the simulation clock, then ``Engine.command``
+=====================  ===========================================================================
+
+Randomness: the simulator's ``outliers`` stream (:data:`sim.simulator.RNG_STREAMS`), drawn
+only while a fault is active, so a scenario without faults draws nothing from it.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from core.channel import CommandBudget, _TokenBuckets, parse_command
+from core.messages import AttitudeSample, DepthSample, DvlSample, GyroSample, SonarFrame
+from core.protocols.dsp3000 import Dsp3000Stream, encode_dsp3000, to_gyro_sample
+from core.validate import ParameterError, bounded, choice, integer
+
+DEVICES = ("dvl", "gyro", "attitude", "depth", "sonar")
+AXES = ("X", "Y", "Z", "N")
+#: messages one flooding client may have waiting (a socket's high-water mark); more are lost
+QUEUE_LIMIT = 1000
+#: (lo, hi, default, unit) of a number key, or a tuple of choices with the default first
+_Spec = tuple
+FAULT_KINDS: dict[str, dict[str, _Spec]] = {
+    "sonar_blackout": {},
+    "clutter_storm": {"blobs": (1, 200, 20, "int"), "level": (1.0, 255.0, 230.0, ""),
+                      "size_m": (0.02, 2.0, 0.3, "m")},
+    "dvl_lock_loss": {},
+    "gyro_invalid": {},
+    "depth_spikes": {"probability": (0.0, 1.0, 0.2, ""), "magnitude_m": (0.0, 50.0, 1.0, "m")},
+    "serial_garbage": {"line": ("gyro",), "bytes_per_s": (0.0, 1e5, 2000.0, "B/s"),
+                       "flip_probability": (0.0, 1.0, 1e-3, "")},
+    "unplugged": {"device": DEVICES},
+    "thruster": {"axis": AXES, "mode": ("weak", "stuck"), "gain": (0.0, 1.0, 0.5, "")},
+    "current_surge": {"speed_mps": (0.0, 2.0, 0.2, "m/s"), "direction_deg": (-360.0, 360.0, 0.0, "deg")},
+    "console_disconnect": {},
+    "command_flood": {"rate_hz": (1.0, 1e5, 20000.0, "Hz"), "clients": (1, 64, 4, "int")},
+}
+COMMON_KEYS = ("kind", "start_s", "duration_s", "rearm_after_s")
+REARM_TRIES = 10
+
+
+@dataclass(frozen=True, slots=True)
+class Fault:
+    """One validated fault: ``kind``, active over [start_s, start_s + duration_s), its keys
+    (``params``, every key of its kind filled in) and ``rearm_after_s`` (None: no re-arm)."""
+
+    kind: str
+    start_s: float
+    duration_s: float
+    params: dict
+    rearm_after_s: float | None = None
+
+    @property
+    def end_s(self) -> float:
+        return self.start_s + self.duration_s
+
+    def active(self, t: float) -> bool:
+        return self.start_s <= t < self.end_s
+
+    def as_toml(self) -> str:
+        """This fault as a ``[[faults]]`` table (what :func:`parse_faults` reads back)."""
+        lines = ["[[faults]]", f'kind = "{self.kind}"', f"start_s = {self.start_s!r}",
+                 f"duration_s = {self.duration_s!r}"]
+        if self.rearm_after_s is not None:
+            lines.append(f"rearm_after_s = {self.rearm_after_s!r}")
+        for k, v in self.params.items():
+            lines.append(f'{k} = "{v}"' if isinstance(v, str) else f"{k} = {v!r}")
+        return "\n".join(lines)
+
+
+def parse_fault(item: Any, duration_s: float) -> Fault:
+    """One ``[[faults]]`` table, validated; ValueError ``key: why`` (the caller adds where)."""
+    if not isinstance(item, dict):
+        raise ParameterError("must be a table")
+    if "kind" not in item:
+        raise ParameterError(f"kind: missing; one of {', '.join(FAULT_KINDS)}")
+    kind = choice("kind", item["kind"], tuple(FAULT_KINDS))
+    spec = FAULT_KINDS[kind]
+    for k in item:
+        if k not in COMMON_KEYS and k not in spec:
+            known = ", ".join(list(COMMON_KEYS) + list(spec))
+            raise ParameterError(f"{k}: unknown key for kind {kind!r}; known: {known}")
+    for k in ("start_s", "duration_s"):
+        if k not in item:
+            raise ParameterError(f"{k}: missing (s)")
+    start = bounded("start_s", item["start_s"], 0.0, duration_s, unit="s", hi_open=True)
+    dur = bounded("duration_s", item["duration_s"], 0.0, 36000.0, lo_open=True, unit="s")
+    rearm = item.get("rearm_after_s")
+    if rearm is not None:
+        rearm = bounded("rearm_after_s", rearm, 0.0, 3600.0, unit="s")
+    params: dict = {}
+    for k, sp in spec.items():
+        if len(sp) == 4 and not isinstance(sp[0], str):
+            lo, hi, default, unit = sp
+            v = item.get(k, default)
+            params[k] = (integer(k, v, lo, hi) if unit == "int" else
+                         bounded(k, v, lo, hi, unit=unit))
+        else:
+            if k not in item and len(sp) > 1 and k in ("device", "axis"):
+                raise ParameterError(f"{k}: missing; one of {', '.join(sp)}")
+            params[k] = choice(k, item.get(k, sp[0]), sp)
+    return Fault(kind, start, dur, params, rearm)
+
+
+def parse_faults(items: Any, duration_s: float) -> tuple[Fault, ...]:
+    """The ``[[faults]]`` array, validated; ValueError ``faults #i: key: why``."""
+    if not isinstance(items, list):
+        raise ParameterError("must be an array of tables ([[faults]])")
+    out = []
+    for i, item in enumerate(items):
+        try:
+            out.append(parse_fault(item, duration_s))
+        except ValueError as exc:
+            raise ParameterError(f"faults #{i + 1}: {exc}") from None
+    return tuple(out)
+
+
+class FaultInjector:
+    """Applies faults to one simulated run.
+
+    :class:`sim.link.SimLink` passes every sample through :meth:`filter` and asks
+    :meth:`disconnected` for link health; :meth:`before_step` sets the simulator's thruster and
+    current faults; the run loop calls :meth:`on_tick` after each engine tick (command path
+    faults, operator re-arm) and :meth:`commands_blocked` before delivering its schedule.
+
+    Parameters
+    ----------
+    faults : sequence of Fault
+    rng : numpy.random.Generator
+        The simulator's ``outliers`` stream.
+    budget : CommandBudget or None
+        The channel's per-tick budget for the command flood (None: its defaults).
+    """
+
+    def __init__(self, faults, rng: np.random.Generator, budget: CommandBudget | None = None) -> None:
+        self.faults = tuple(faults)
+        self.rng = rng
+        self.budget = budget or CommandBudget()
+        self._gyro_stream = Dsp3000Stream()
+        self._thr_state: dict[int, Any] = {}
+        self._surge_on: set[int] = set()
+        self._rearm: dict[int, int] = {}
+        self._buckets = _TokenBuckets(self.budget.rate_hz, self.budget.burst)
+        self._queues: dict[int, list[bytes]] = {}
+        self._vehicle_faults = any(f.kind in ("thruster", "current_surge") for f in self.faults)
+        self._flood_acc = 0.0
+        self._rr = 0
+        #: counters: samples dropped / altered, commands by fate, decode errors, re-arms
+        self.stats = {"samples_dropped": 0, "samples_altered": 0, "decode_errors": 0,
+                      "commands_sent": 0, "commands_handled": 0, "commands_refused": 0,
+                      "commands_rate_limited": 0, "commands_lost_queue_full": 0,
+                      "commands_waiting_max": 0, "rearms": 0, "frames_cluttered": 0}
+
+    # ------------------------------------------------------------------ which are on
+    def _on(self, kind: str, t: float):
+        return [f for f in self.faults if f.kind == kind and f.active(t)]
+
+    def disconnected(self, device: str, t: float) -> bool:
+        """True while an ``unplugged`` fault has ``device`` off."""
+        return any(f.params["device"] == device for f in self._on("unplugged", t))
+
+    def commands_blocked(self, t: float) -> bool:
+        """True while a ``console_disconnect`` fault is on (nothing arrives on the channel)."""
+        return bool(self._on("console_disconnect", t))
+
+    # ------------------------------------------------------------------ samples
+    def filter(self, samples: list) -> list:
+        """The samples as the engine receives them under the faults active at each one's time."""
+        if not self.faults:
+            return samples
+        out = []
+        for s in samples:
+            for r in self._one(s):
+                out.append(r)
+        return out
+
+    def _one(self, s: Any) -> list:
+        t = s.t
+        typ = type(s)
+        dev = {DvlSample: "dvl", GyroSample: "gyro", AttitudeSample: "attitude",
+               DepthSample: "depth", SonarFrame: "sonar"}.get(typ)
+        if dev is not None and self.disconnected(dev, t):
+            self.stats["samples_dropped"] += 1
+            return []
+        if typ is SonarFrame:
+            if self._on("sonar_blackout", t):
+                self.stats["samples_dropped"] += 1
+                return []
+            for f in self._on("clutter_storm", t):
+                s = self._clutter(s, f)
+            return [s]
+        if typ is DvlSample and self._on("dvl_lock_loss", t):
+            self.stats["samples_altered"] += 1
+            nan = math.nan
+            return [DvlSample(t, nan, nan, nan, valid=False, altitude=nan)]
+        if typ is GyroSample:
+            if self._on("gyro_invalid", t):
+                self.stats["samples_altered"] += 1
+                s = GyroSample(t, s.r, valid=False)
+            on = self._on("serial_garbage", t)
+            if on:
+                return self._garbled_gyro(s, on[0])
+            return [s]
+        if typ is DepthSample:
+            for f in self._on("depth_spikes", t):
+                u, sign = self.rng.random(2)
+                if u < f.params["probability"]:
+                    self.stats["samples_altered"] += 1
+                    s = DepthSample(t, s.z + (1.0 if sign < 0.5 else -1.0) * f.params["magnitude_m"])
+            return [s]
+        return [s]
+
+    def _clutter(self, fr: SonarFrame, f: Fault) -> SonarFrame:
+        """``blobs`` bright patches painted over the frame (the brighter of blob and image)."""
+        img = fr.image.copy()
+        n_bins, n_beams = img.shape
+        p = f.params
+        span = float(fr.bearings[-1] - fr.bearings[0]) if n_beams > 1 else 1.0
+        u = self.rng.random((p["blobs"], 2))
+        rr = np.arange(n_bins)
+        for ur, ub in u:
+            k0 = int(ur * n_bins)
+            rng_m = fr.range_start + (k0 + 0.5) * fr.bin_m
+            half_bins = max(1, int(round(0.5 * p["size_m"] / fr.bin_m)))
+            half_beams = max(1, int(round(0.5 * p["size_m"] / max(rng_m, 0.1)
+                                          / max(span / max(n_beams - 1, 1), 1e-6))))
+            b0 = int(ub * n_beams)
+            r_sl = slice(max(0, k0 - half_bins), min(n_bins, k0 + half_bins + 1))
+            b_sl = slice(max(0, b0 - half_beams), min(n_beams, b0 + half_beams + 1))
+            img[r_sl, b_sl] = np.maximum(img[r_sl, b_sl], np.uint8(p["level"]))
+        del rr
+        self.stats["frames_cluttered"] += 1
+        return dataclasses.replace(fr, image=img)
+
+    def _garbled_gyro(self, s: GyroSample, f: Fault) -> list:
+        """One gyro record through a garbled serial line and the real DSP-3000 decoder."""
+        rec = bytearray(encode_dsp3000(math.degrees(s.r), s.valid))
+        p = f.params
+        flips = self.rng.random(len(rec)) < p["flip_probability"]
+        for i in np.flatnonzero(flips):
+            rec[i] ^= 1 << int(self.rng.integers(0, 8))
+        n_garbage = int(self.rng.poisson(p["bytes_per_s"] * 0.01))   # per 10 ms record
+        if n_garbage:
+            junk = self.rng.integers(0, 256, n_garbage, dtype=np.uint8).tobytes()
+            at = int(self.rng.integers(0, len(rec) + 1))
+            rec[at:at] = junk
+        before = self._gyro_stream.errors
+        recs = self._gyro_stream.feed(bytes(rec))
+        self.stats["decode_errors"] += self._gyro_stream.errors - before
+        out = [to_gyro_sample(r, s.t) for r in recs]
+        if len(out) != 1 or out[0].r != s.r:
+            self.stats["samples_altered"] += 1
+        return out
+
+    # ------------------------------------------------------------------ vehicle
+    def before_step(self, sim: Any, t: float) -> None:
+        """Set the thruster and current faults active at ``t`` on the simulator."""
+        if not self._vehicle_faults:
+            return
+        gain, stuck, value = np.ones(4), np.zeros(4, bool), np.zeros(4)
+        any_thr = False
+        for i, f in enumerate(self.faults):
+            if f.kind != "thruster":
+                continue
+            if not f.active(t):
+                self._thr_state.pop(i, None)
+                continue
+            any_thr = True
+            ax = AXES.index(f.params["axis"])
+            if f.params["mode"] == "weak":
+                gain[ax] *= f.params["gain"]
+            else:
+                held = self._thr_state.setdefault(i, float(sim.thrust_target[ax]))
+                stuck[ax], value[ax] = True, held
+        sim.set_thruster_fault(gain, stuck, value) if any_thr else sim.set_thruster_fault()
+        surge = [f for f in self._on("current_surge", t)]
+        key = {id(f) for f in surge}
+        if key != self._surge_on:
+            self._surge_on = key
+            c = sim.world.current.velocity_ned().copy()
+            for f in surge:
+                a = math.radians(f.params["direction_deg"])
+                c += f.params["speed_mps"] * np.array([math.cos(a), math.sin(a), 0.0])
+            sim.set_current(c if surge else None)
+
+    # ------------------------------------------------------------------ command path
+    def on_tick(self, engine: Any, t: float) -> None:
+        """After an engine tick: the command flood's share of this tick, and re-arms due."""
+        floods = self._on("command_flood", t)
+        if floods or any(self._queues.values()):
+            self._flood(engine, t, floods)
+        for i, f in enumerate(self.faults):
+            if f.rearm_after_s is None or t < f.end_s + f.rearm_after_s:
+                continue
+            tries = self._rearm.get(i, 0)
+            if tries >= REARM_TRIES or engine.mode != "FAILSAFE":
+                continue
+            due = f.end_s + f.rearm_after_s + tries * 1.0
+            if t + 1e-9 >= due:
+                self._rearm[i] = tries + 1
+                if engine.command({"op": "arm"}).get("ok"):
+                    self.stats["rearms"] += 1
+                    self._rearm[i] = REARM_TRIES
+
+    def _flood_message(self, n: int, engine: Any) -> bytes:
+        """The n-th message of a flood: hostile and harmless in turn."""
+        kind = n % 5
+        if kind == 0:
+            return b"[" * 1000 + b"]" * 1000
+        if kind == 1:
+            return bytes(self.rng.integers(0, 256, 64, dtype=np.uint8))
+        if kind == 2:
+            return json.dumps({"op": "launch"}).encode()
+        if kind == 3:
+            return json.dumps({"op": "set", "key": "x_d", "value": 0.3}).encode()
+        kx = engine.follower.gains.kx
+        return json.dumps({"op": "set", "key": "kx", "value": kx}).encode()
+
+    def _flood(self, engine: Any, t: float, floods: list) -> None:
+        st = self.stats
+        for f in floods:
+            self._flood_acc += f.params["rate_hz"] * engine.config.period_s
+            n_new = int(self._flood_acc)
+            self._flood_acc -= n_new
+            nc = f.params["clients"]
+            for j in range(n_new):
+                q = self._queues.setdefault(j % nc, [])
+                st["commands_sent"] += 1
+                if len(q) >= QUEUE_LIMIT:
+                    st["commands_lost_queue_full"] += 1
+                    continue
+                q.append(self._flood_message(st["commands_sent"], engine))
+        st["commands_waiting_max"] = max(st["commands_waiting_max"],
+                                         sum(len(q) for q in self._queues.values()))
+        clients = sorted(c for c, q in self._queues.items() if q)
+        served = 0
+        while clients and served < self.budget.max_commands:
+            c = clients[self._rr % len(clients)]
+            self._rr += 1
+            q = self._queues[c]
+            body = q.pop(0)
+            served += 1
+            if not q:
+                clients.remove(c)
+            cmd, error = parse_command(body)
+            if error is not None:
+                st["commands_refused"] += 1
+                continue
+            cmd.pop("id", None)
+            if not self._buckets.take(str(c).encode(), t):
+                st["commands_rate_limited"] += 1
+                continue
+            ack = engine.command(cmd)
+            st["commands_handled" if ack.get("ok") else "commands_refused"] += 1
