@@ -1,0 +1,159 @@
+"""Fault injection (sim.faults): every kind, on the real simulated vehicle in lockstep, keeps it
+more than 0.5 m off the wall with no contact, takes the mode where the mode ladder says
+(docs/ARCHITECTURE.md) and comes back to SERVOING once the fault has cleared (after the
+operator's re-arm where the ladder latches FAILSAFE). The runs share one process pool."""
+from __future__ import annotations
+
+import pytest
+
+from sim.experiments.executor import run_tasks
+from sim.experiments.run import run_scenario
+from sim.faults import FAULT_KINDS, QUEUE_LIMIT, parse_faults
+from sim.scenario import PAPER_CALM, ScenarioError, parse_scenario
+
+BASE = PAPER_CALM.replace("duration_s = 120.0", "duration_s = 75.0").replace("settle_s = 40.0", "settle_s = 25.0")
+T0 = 30.0   # every fault starts here
+
+
+def fault(kind: str, duration: float, **keys) -> str:
+    body = "".join(f"{k} = {v!r}\n".replace("'", '"') for k, v in keys.items())
+    return f'\n[[faults]]\nkind = "{kind}"\nstart_s = {T0}\nduration_s = {duration}\n{body}'
+
+
+CASES = {
+    "sonar_blackout": fault("sonar_blackout", 8.0),
+    "clutter_storm": fault("clutter_storm", 15.0, blobs=40, level=240.0, size_m=0.3),
+    "dvl_lock_loss": fault("dvl_lock_loss", 5.0, rearm_after_s=2.0),
+    "gyro_invalid": fault("gyro_invalid", 5.0, rearm_after_s=2.0),
+    "depth_spikes": fault("depth_spikes", 20.0, probability=0.2, magnitude_m=1.0),
+    "serial_garbage": fault("serial_garbage", 20.0, bytes_per_s=100.0, flip_probability=2e-3),
+    "unplugged": fault("unplugged", 5.0, device="dvl", rearm_after_s=2.0),
+    "thruster": fault("thruster", 15.0, axis="X", mode="weak", gain=0.3)
+                + fault("thruster", 10.0, axis="N", mode="stuck").replace(f"start_s = {T0}", "start_s = 50.0"),
+    "current_surge": fault("current_surge", 20.0, speed_mps=0.2, direction_deg=0.0),
+    "console_disconnect": fault("console_disconnect", 10.0) + "\n[[schedule]]\nt_s = 35.0\nx_d = 3.0\n",
+    "command_flood": fault("command_flood", 20.0, rate_hz=35000.0, clients=4),
+}
+
+
+def _run(kind: str) -> dict:
+    sc = parse_scenario(BASE + CASES[kind], kind, f"test {kind}")
+    out = run_scenario(sc, keep_series=kind == "console_disconnect")
+    s = out["summary"]
+    if kind == "console_disconnect":   # when the scheduled x_d arrived
+        series = out["series"]
+        s["x_d_changed_s"] = float(series[series[:, 3] > 2.9, 0][0])
+    return s
+
+
+@pytest.fixture(scope="module")
+def runs():
+    kinds = list(CASES)
+    return dict(zip(kinds, run_tasks(_run, kinds, jobs=2)))
+
+
+def modes_in(s: dict, t0: float, t1: float) -> list[str]:
+    """The modes in force at some time in [t0, t1), in order."""
+    ch = s["mode_changes"]
+    out = []
+    for i, (t, mode, _) in enumerate(ch):
+        t_next = ch[i + 1][0] if i + 1 < len(ch) else float("inf")
+        if t < t1 and t_next > t0 and (not out or out[-1] != mode):
+            out.append(mode)
+    return out
+
+
+def reason_of(s: dict, mode: str, after: float) -> str:
+    return next(r for t, m, r in s["mode_changes"] if m == mode and t >= after)
+
+
+def test_every_kind_has_a_case():
+    assert set(CASES) == set(FAULT_KINDS)
+
+
+@pytest.mark.parametrize("kind", list(CASES))
+def test_fault_keeps_the_vehicle_half_a_metre_off_the_wall_and_ends_servoing(runs, kind):
+    s = runs[kind]
+    assert s["collisions"] == 0 and not s["failed"], s["failure"]
+    assert s["closest_wall_m"] > 0.5, s["closest_wall_m"]
+    assert modes_in(s, 0.0, T0)[-1] == "SERVOING"        # servoing when the fault came
+    assert s["final_mode"] == "SERVOING", s["mode_changes"]
+
+
+def test_sonar_blackout_goes_lost_wall_and_reacquires(runs):
+    s = runs["sonar_blackout"]
+    assert modes_in(s, T0, 75.0) == ["SERVOING", "LOST WALL", "SERVOING"]
+    assert reason_of(s, "LOST WALL", T0).startswith("no accepted fix for")
+
+
+def test_clutter_storm_never_leaves_the_wall_modes_for_failsafe(runs):
+    s = runs["clutter_storm"]
+    assert set(modes_in(s, T0, 75.0)) <= {"SERVOING", "LOST WALL", "TOO NEAR"}
+    assert s["faults"]["frames_cluttered"] >= 25         # 15 s of 2 Hz frames
+
+
+@pytest.mark.parametrize("kind,reason", [("dvl_lock_loss", "navigation stale: dvl"),
+                                         ("gyro_invalid", "navigation stale: gyro"),
+                                         ("unplugged", "link down: dvl (unplugged)")])
+def test_navigation_faults_latch_failsafe_and_the_operator_rearm_returns_to_servoing(runs, kind, reason):
+    s = runs[kind]
+    seq = modes_in(s, T0, 75.0)
+    # a stale gyro first invalidates the estimate (0.5 s: LOST WALL), then is stale (1 s)
+    assert seq in (["SERVOING", "FAILSAFE", "SEARCHING", "SERVOING"],
+                   ["SERVOING", "LOST WALL", "FAILSAFE", "SEARCHING", "SERVOING"]), seq
+    t_fs = next(t for t, m, _ in s["mode_changes"] if m == "FAILSAFE")
+    assert T0 < t_fs <= T0 + 1.6                          # 1 s stale / 0.5 s down, + polling
+    assert reason_of(s, "FAILSAFE", T0).startswith(reason)
+    assert s["faults"]["rearms"] == 1
+    t_arm = next(t for t, m, _ in s["mode_changes"] if m == "SEARCHING" and t > t_fs)
+    assert t_arm == pytest.approx(T0 + 5.0 + 2.0, abs=0.05)   # cleared + rearm_after_s
+
+
+@pytest.mark.parametrize("kind", ["depth_spikes", "serial_garbage", "thruster", "current_surge",
+                                  "command_flood", "console_disconnect"])
+def test_faults_the_loop_rides_out_never_leave_the_wall_modes(runs, kind):
+    s = runs[kind]
+    assert set(modes_in(s, T0, 75.0)) <= {"SERVOING", "TOO NEAR"}, s["mode_changes"]
+
+
+def test_serial_garbage_reaches_the_engine_through_the_real_decoder(runs):
+    st = runs["serial_garbage"]["faults"]
+    assert st["decode_errors"] > 100 and st["samples_altered"] > 100
+
+
+def test_command_flood_is_held_to_the_budget_and_refused_or_rate_limited(runs):
+    st = runs["command_flood"]["faults"]
+    assert st["commands_sent"] == pytest.approx(35000 * 20, rel=0.01)
+    # 32 a tick at most (CommandBudget.max_commands), the backlog (4 clients x QUEUE_LIMIT)
+    # drained after the flood at the same pace
+    served = st["commands_handled"] + st["commands_refused"] + st["commands_rate_limited"]
+    assert st["commands_waiting_max"] <= 4 * QUEUE_LIMIT
+    assert served <= 32 * 50 * 20 + 4 * QUEUE_LIMIT
+    assert st["commands_lost_queue_full"] > 0.9 * st["commands_sent"]
+    assert st["commands_rate_limited"] > 0 and st["commands_refused"] > 0
+    # the flood's x_d inside the standoff was refused: the setpoint never moved
+    assert runs["command_flood"]["ex_max_m"] < 0.2
+
+
+def test_console_disconnect_holds_the_scheduled_change_until_it_reconnects(runs):
+    s = runs["console_disconnect"]
+    assert s["x_d_changed_s"] == pytest.approx(T0 + 10.0, abs=0.03)
+
+
+def test_bad_fault_tables_are_refused_naming_the_fault_and_key():
+    cases = [('kind = "meteor"\nstart_s = 1\nduration_s = 1', "kind: 'meteor' is not one of"),
+             ('kind = "unplugged"\nstart_s = 1\nduration_s = 1\ndevice = "radio"', "device: 'radio' is not one of"),
+             ('kind = "thruster"\nstart_s = 1\nduration_s = 1\naxis = "X"\ngain = 2.0', "gain: 2"),
+             ('kind = "sonar_blackout"\nstart_s = 1\nduration_s = "5"', "duration_s: '5' is not a number"),
+             ('kind = "sonar_blackout"\nstart_s = 500\nduration_s = 1', "start_s: 500"),
+             ('kind = "sonar_blackout"\nstart_s = 1\nduration_s = 1\nlevel = 3', "level: unknown key")]
+    for body, msg in cases:
+        with pytest.raises(ScenarioError, match=r"f\.toml: \[faults #1\] " + msg):
+            parse_scenario(BASE + "\n[[faults]]\n" + body + "\n", "f", "f.toml")
+
+
+def test_a_fault_written_as_toml_reads_back_the_same():
+    (f,) = parse_faults([{"kind": "thruster", "start_s": 3.0, "duration_s": 2.0, "axis": "N",
+                          "mode": "stuck", "rearm_after_s": 1.0}], 75.0)
+    sc = parse_scenario(BASE + "\n" + f.as_toml() + "\n", "t", "t")
+    assert sc.faults == (f,)
