@@ -57,9 +57,10 @@ import numpy as np
 
 from core.control import (DEFAULT_STANDOFF_M, GAIN_BOUNDS, SETPOINT_BOUNDS, Gains, NominalModel,
                           Setpoint, check_standoff)
+from core.fossen import SONAR_LEVER_ARM, wrap
 from core.validate import bounded, choice, flag, integer, number
 
-LEVER_X = 0.35
+LEVER_X = SONAR_LEVER_ARM[0]  # the sonar ahead of CO, m (its one home: core.fossen)
 WALL_HALF_LENGTH_M = 15.0
 START_ALONG_WALL_M = -3.0
 FLOOR_DEPTH_M = 4.0
@@ -481,7 +482,7 @@ def initial_pose(sc: Scenario) -> np.ndarray:
         sonar = (np.asarray(wall.point) - sc.x0 * wall.n + sc.world["start_along_m"] * wall.along)
         n = sonar[0] - LEVER_X * math.cos(psi)
         e = sonar[1] - LEVER_X * math.sin(psi)
-        return np.array([n, e, sc.z0, 0.0, 0.0, math.atan2(math.sin(psi), math.cos(psi))])
+        return np.array([n, e, sc.z0, 0.0, 0.0, wrap(psi)])
     psi = math.radians(sc.psi0_deg)
     # wall: normal north through the origin; the water side is x < 0
     n = -sc.x0 - LEVER_X * math.cos(psi)

@@ -22,6 +22,7 @@ from datetime import datetime, timedelta
 
 import numpy as np
 
+from core.fossen import J1
 from core.messages import DvlSample
 from core.protocols import DecodeError
 from core.protocols.stream import ByteStream
@@ -631,20 +632,8 @@ def to_dvl_sample(ens: Pd0Ensemble, t: float, mounting_deg: float = 0.0,
             attitude = (vl.roll, vl.pitch, vl.heading)
         phi, theta, psi = attitude
         v_ned = np.array([-v[1], -v[0], v[2]])
-        vel = _rotation_ned_from_body(phi, theta, psi).T @ v_ned
+        vel = J1(phi, theta, psi).T @ v_ned
     return DvlSample(t, float(vel[0]), float(vel[1]), float(vel[2]), valid=True, altitude=altitude)
-
-
-def _rotation_ned_from_body(phi: float, theta: float, psi: float) -> np.ndarray:
-    """J1(eta_2): body-to-NED rotation, ZYX Euler angles (Fossen eq. 2.18), shape (3, 3)."""
-    cf, sf = math.cos(phi), math.sin(phi)
-    ct, st = math.cos(theta), math.sin(theta)
-    cp, sp = math.cos(psi), math.sin(psi)
-    return np.array([
-        [cp * ct, -sp * cf + cp * st * sf, sp * sf + cp * cf * st],
-        [sp * ct, cp * cf + sf * st * sp, -cp * sf + st * sp * cf],
-        [-st, ct * sf, ct * cf],
-    ])
 
 
 # --------------------------------------------------------------------------- encoding

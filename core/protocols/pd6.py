@@ -21,10 +21,10 @@ from datetime import datetime
 
 import numpy as np
 
+from core.fossen import J1
 from core.messages import DvlSample
 from core.protocols import DecodeError
 from core.protocols.stream import ByteStream
-from core.protocols.pd0 import _rotation_ned_from_body
 
 BAD = -32768
 VELOCITY_TAGS = ("WI", "BI", "WS", "BS", "WE", "BE")
@@ -372,7 +372,7 @@ def build_ensemble(*, time: datetime, u: float, v: float, w: float, altitude: fl
         inst = Pd6Velocity((_mm(v_d), _mm(u_d), _mm(-w), 0), "A")
         # earth: vehicle velocity over ground in E, N, U from the body velocity (yaw only
         # plus pitch/roll through the usual ZYX rotation)
-        ned = _rotation_ned_from_body(roll, pitch, heading) @ np.array([u, v, w])
+        ned = J1(roll, pitch, heading) @ np.array([u, v, w])
         earth = Pd6Velocity((_mm(ned[1]), _mm(ned[0]), _mm(-ned[2])), "A")
         rng = altitude
     else:
