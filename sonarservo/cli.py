@@ -15,6 +15,7 @@ SUBCOMMANDS = {
     "run": ("sim.experiments.run", "main", "run a scenario headless in lockstep simulation and report metrics"),
     "sweep": ("sim.experiments.sweep", "main", "robustness sweep of the true vehicle (docs/VEHICLE.md §2.2) against the paper's bounds"),
     "tune": ("sim.experiments.tune", "main", "search the gains with Optuna over scenarios and seeds (docs/SCENARIOS.md 'Tuning')"),
+    "campaign": ("sim.experiments.campaign", "main", "randomised runs (starts, waves, currents, model error, faults): success rate, collisions, worst runs"),
     "core": ("sonarservo.cli", "core_main", "run a core with no console, listening for consoles"),
     "vehicle": ("sim.virtual", "main", "run a virtual vehicle that speaks the real device protocols"),
     "decode": ("core.protocols.decode", "main", "decode a device recording to JSON lines"),
