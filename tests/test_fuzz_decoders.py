@@ -227,7 +227,7 @@ def test_keller_any_bytes_only_decode_error_and_frames_with_a_valid_crc(b, cut):
     r = _decode(keller.decode_response, b)
     if r is not None:  # a reply only from exactly one frame of its function's length
         assert len(b) == keller.response_length(b[1]) and crc_ok(b)
-        assert r.exception is not None or r.function in (0x30, 0x49, 0x4A)
+        assert r.exception is not None or r.function in keller._RESPONSE_LEN
     q = _decode(keller.decode_request, b)
     if q is not None:
         assert len(b) == keller._REQUEST_LEN[b[1]] and crc_ok(b)

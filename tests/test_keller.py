@@ -123,13 +123,13 @@ def test_master_stream_with_echo_one_byte_at_a_time_and_garbage():
 
 
 def test_slave_stream_parses_requests_and_flags_unknown_function():
-    unknown = b"\x01\x45" + struct.pack(">H", crc16_modbus(b"\x01\x45"))  # F69 serial number
+    unknown = b"\x01\x42\x05" + struct.pack(">H", crc16_modbus(b"\x01\x42\x05"))  # F66 set address (not served)
     data = encode_f48_request(1) + encode_f73_request(1, CH_P1) + unknown + encode_f73_request(250, CH_TOB1)
     s = KellerRequestStream()
     out = []
     for i in range(len(data)):
         out += s.feed(data[i:i + 1])
-    assert out == [KellerRequest(1, 0x30), KellerRequest(1, 0x49, 1), KellerRequest(1, 0x45),
+    assert out == [KellerRequest(1, 0x30), KellerRequest(1, 0x49, 1), KellerRequest(1, 0x42),
                    KellerRequest(250, 0x49, 4)]
     assert s.errors == 0
     s.feed(b"\x01\x49\x01\x00\x00")  # bad CRC
@@ -174,3 +174,83 @@ def test_crc_valid_at_every_offset_equals_checking_each_frame(length):
             for o in range(len(data))]
     got = crc_valid_at(data, length)
     assert got.tolist() == want and sum(want) >= 20
+
+
+def test_f69_serial_number_and_f30_coefficient_frames_round_trip():
+    from core.protocols.keller import (
+        COEFF_P1_GAIN, F30_READ_COEFFICIENT, F69_READ_SERIAL, encode_f30_request, encode_f30_response,
+        encode_f69_request, encode_f69_response,
+    )
+    q69 = encode_f69_request(1)
+    assert q69[:2] == H("01 45") and len(q69) == 4
+    assert decode_request(q69) == KellerRequest(1, F69_READ_SERIAL, None)
+    r = decode_response(encode_f69_response(1, 3310042), request=q69)
+    assert r.ok and r.value == 3310042 and r.stat is None
+    assert encode_f69_response(1, 3310042)[2:6] == struct.pack(">I", 3310042)
+    q30 = encode_f30_request(1, COEFF_P1_GAIN)
+    assert q30[:3] == H("01 1E 41") and decode_request(q30) == KellerRequest(1, F30_READ_COEFFICIENT, 65)
+    w30 = encode_f30_response(1, 1.0025)
+    assert len(w30) == 8 and w30[2:6] == struct.pack(">f", 1.0025)
+    assert decode_response(w30, request=q30).value == pytest.approx(1.0025, rel=1e-7)
+    with pytest.raises(ValueError, match="does not fit u32"):
+        encode_f69_response(1, -1)
+    # both in a byte stream between other replies
+    s = KellerStream()
+    out = s.feed(encode_f69_response(1, 42) + encode_f73_response(1, 0.5) + w30)
+    assert [(r.function, r.value) for r in out] == [(0x45, 42), (0x49, 0.5), (0x1E, pytest.approx(1.0025))]
+
+
+# ------------------------------------------------------------------ the simulated slave, as keller-protocol sees it
+def _keller_protocol():
+    return pytest.importorskip("keller_protocol.keller_protocol",
+                               reason="keller-protocol (the manufacturer's Python package, test extra) is not installed")
+
+
+def test_slave_answers_keller_protocol_f48_f73_f69_f30_at_its_address_and_250(tmp_path):
+    kp = _keller_protocol()
+    from sim.virtual.keller import KellerSlave
+    from sim.virtual.pty import PtyDevice
+    dev = PtyDevice(tmp_path / "depth")
+    slave = KellerSlave(dev, lambda: 1.0850, lambda: 15.0, address=7, serial_number=4242001,
+                        coefficients={64: 0.0012, 65: 0.99875})
+    try:
+        bus = kp.KellerProtocol(str(tmp_path / "depth"), timeout=0.3, echo=False)
+        assert bus.f48(7).startswith("5.20-")  # class 5 (Series 30), group 20
+        assert bus.f73(7, 1) == pytest.approx(1.0850, rel=1e-7)
+        assert bus.f73(7, 4) == pytest.approx(15.0)
+        assert bus.f69(7) == 4242001
+        assert bus.f30(7, 64) == pytest.approx(0.0012, rel=1e-6)
+        assert bus.f30(7, 65) == pytest.approx(0.99875, rel=1e-7)
+        assert bus.f69(250) == 4242001  # the transparent address: the one device answers
+        with pytest.raises(Exception, match="Device Error number: 158"):  # 0x1E | 0x80: F30 exception
+            bus.f30(7, 99)  # a coefficient it does not hold: exception 2
+        n = slave.ignored
+        with pytest.raises(ConnectionRefusedError, match="address 1 did not respond"):
+            bus.f73(1, 1)  # another device's address: silence, not an answer as 7
+        assert slave.ignored == n + 1
+    finally:
+        slave.close()
+        dev.close()
+
+
+def test_slave_reply_to_the_transparent_address_names_250_on_the_wire(tmp_path):
+    import serial
+    from sim.virtual.keller import KellerSlave
+    from sim.virtual.pty import PtyDevice
+    p1 = struct.unpack(">f", H("3F 6D BA AC"))[0]  # the manual's 0.9286296 bar, exactly as f32
+    dev = PtyDevice(tmp_path / "depth")
+    slave = KellerSlave(dev, lambda: p1, lambda: 25.0)
+    line = serial.Serial(str(tmp_path / "depth"), 9600, timeout=0.3)
+    try:
+        line.write(encode_f48_request(250))
+        assert line.read(10)[:2] == H("FA 30")
+        line.write(H("FA 49 01 A1 A7"))
+        assert line.read(9) == H("FA 49 3F 6D BA AC 00 1A 1B")  # the manual's worked reply, address 250
+        line.write(encode_f73_request(2, CH_P1))
+        assert line.read(9) == b""  # address 2 is another device's
+        with pytest.raises(ValueError, match="address 250"):
+            KellerSlave(dev, lambda: 1.0, address=250)
+    finally:
+        line.close()
+        slave.close()
+        dev.close()

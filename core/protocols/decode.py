@@ -216,8 +216,7 @@ def scan_keller(data: bytes):
     import numpy as np
 
     from core.protocols.keller import (
-        EXCEPTION_LEN, F48_INIT, F73_READ_FLOAT, F74_READ_INT, _REQUEST_LEN, _RESPONSE_LEN, crc_valid_at,
-        decode_request, decode_response,
+        EXCEPTION_LEN, _REQUEST_LEN, _RESPONSE_LEN, crc_valid_at, decode_request, decode_response,
     )
 
     o, bad_from, size = 0, None, len(data)
@@ -228,11 +227,12 @@ def scan_keller(data: bytes):
         f = np.frombuffer(win, dtype=np.uint8)[1:n + 1]
         func[:len(f)] = f
         v = crc_valid_at(win, (*_REQUEST_LEN.values(), *_RESPONSE_LEN.values(), EXCEPTION_LEN), n)
-        read = (func == F73_READ_FLOAT) | (func == F74_READ_INT)
-        init = func == F48_INIT
-        req = (init & v[_REQUEST_LEN[F48_INIT]]) | (read & v[_REQUEST_LEN[F73_READ_FLOAT]])
-        resp = ((func >= 0x80) & v[EXCEPTION_LEN]) | (init & v[_RESPONSE_LEN[F48_INIT]]) | \
-            (read & v[_RESPONSE_LEN[F73_READ_FLOAT]])
+        req = np.zeros(n, dtype=bool)
+        for fn, length in _REQUEST_LEN.items():
+            req |= (func == fn) & v[length]
+        resp = (func >= 0x80) & v[EXCEPTION_LEN]
+        for fn, length in _RESPONSE_LEN.items():
+            resp |= (func == fn) & v[length]
         for c in np.flatnonzero(req | resp).tolist():
             c += b
             if c < o:

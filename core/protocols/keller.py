@@ -6,8 +6,9 @@ Frames on the RS-485 bus::
     exception:           addr | func|0x80 | code | CRC_hi | CRC_lo
 
 CRC-16/MODBUS over every preceding byte, sent **high byte first** (Modbus RTU sends the same
-value low byte first). Implemented here: F48 (initialise), F73 (read f32, big-endian) and F74
-(read int32, big-endian) requests and responses, and exception replies, on both sides: the
+value low byte first). Implemented here: F48 (initialise), F73 (read f32, big-endian), F74
+(read int32, big-endian), F30 (read a coefficient, f32 big-endian) and F69 (read the serial
+number, u32 big-endian) requests and responses, and exception replies, on both sides: the
 master (``encode_*_request``, :class:`KellerStream`) and the slave (``decode_request``,
 ``encode_*_response``, :class:`KellerRequestStream`) used by the simulated transmitter.
 
@@ -30,6 +31,8 @@ from core.protocols.stream import ByteStream
 F48_INIT = 0x30
 F73_READ_FLOAT = 0x49
 F74_READ_INT = 0x4A
+F30_READ_COEFFICIENT = 0x1E
+F69_READ_SERIAL = 0x45
 EXCEPTION_FLAG = 0x80
 TRANSPARENT_ADDRESS = 250
 
@@ -40,8 +43,11 @@ EXCEPTIONS = {1: "unknown function", 2: "bad parameter", 3: "bad data or length"
               4: "channel invalid", 32: "not initialised (no F48 since power-up)"}
 EXC_UNKNOWN_FUNCTION, EXC_BAD_PARAMETER, EXC_BAD_LENGTH, EXC_CHANNEL_INVALID, EXC_NOT_INITIALISED = 1, 2, 3, 4, 32
 
-_REQUEST_LEN = {F48_INIT: 4, F73_READ_FLOAT: 5, F74_READ_INT: 5}
-_RESPONSE_LEN = {F48_INIT: 10, F73_READ_FLOAT: 9, F74_READ_INT: 9}
+#: F30 coefficient numbers a Series 30 transmitter holds for its pressure channels.
+COEFF_P1_OFFSET, COEFF_P1_GAIN, COEFF_P2_OFFSET, COEFF_P2_GAIN = 64, 65, 66, 67
+
+_REQUEST_LEN = {F48_INIT: 4, F73_READ_FLOAT: 5, F74_READ_INT: 5, F30_READ_COEFFICIENT: 5, F69_READ_SERIAL: 4}
+_RESPONSE_LEN = {F48_INIT: 10, F73_READ_FLOAT: 9, F74_READ_INT: 9, F30_READ_COEFFICIENT: 8, F69_READ_SERIAL: 8}
 EXCEPTION_LEN = 5
 
 STANDARD_GRAVITY = 9.80665
@@ -151,9 +157,9 @@ class KellerRequest:
     address : int
         Bus address (250 = transparent: any device answers).
     function : int
-        Function code (0x30 F48, 0x49 F73, 0x4A F74).
+        Function code (0x30 F48, 0x49 F73, 0x4A F74, 0x1E F30, 0x45 F69).
     channel : int or None
-        F73/F74 channel, None for F48.
+        F73/F74 channel or F30 coefficient number; None for F48 and F69.
     """
 
     address: int
@@ -174,9 +180,11 @@ class KellerReply:
         data/length, 4 channel invalid, 32 not initialised), else None.
     value : float or int or None
         F73: the f32 as sent (bar for pressure channels, deg C for temperatures).
-        F74: the int32 as sent (Pa, 0.01 deg C). None for F48 and exceptions.
+        F74: the int32 as sent (Pa, 0.01 deg C). F30: the coefficient (f32). F69: the
+        serial number (u32). None for F48 and exceptions.
     stat : int or None
-        STAT byte (F73/F74: bit 7 power-up mode, bit 6 analogue output saturated, bits 5-0
+        STAT byte, None for F30/F69 replies, which have none (F73/F74: bit 7 power-up mode,
+        bit 6 analogue output saturated, bits 5-0
         error in TOB2 TOB1 T P2 P1 CH0; F48: 0 first call since power-up, 1 already).
     device_class, group, year, week, buffer : int or None
         F48 identity (class 5 = Series 30).
@@ -238,6 +246,16 @@ def encode_f74_request(address: int = 1, channel: int = CH_P1) -> bytes:
     return encode_request(address, F74_READ_INT, bytes((_check_byte("channel", channel),)))
 
 
+def encode_f30_request(address: int = 1, coefficient: int = COEFF_P1_OFFSET) -> bytes:
+    """F30 read a coefficient: ``addr 1Eh No CRC``."""
+    return encode_request(address, F30_READ_COEFFICIENT, bytes((_check_byte("coefficient", coefficient),)))
+
+
+def encode_f69_request(address: int = 1) -> bytes:
+    """F69 read the serial number: ``addr 45h CRC``."""
+    return encode_request(address, F69_READ_SERIAL)
+
+
 def response_length(function_byte: int) -> int | None:
     """Wire length of a reply whose second byte is ``function_byte`` (None if unknown)."""
     if function_byte & EXCEPTION_FLAG:
@@ -278,7 +296,7 @@ def decode_response(buf: bytes | bytearray, request: bytes | None = None, echo: 
     n = response_length(func)
     if n is None:
         raise DecodeError(f"Keller reply offset 1: unknown function 0x{func:02X} "
-                          f"(expected 30h, 49h, 4Ah or an exception)", 1)
+                          f"(expected 30h, 49h, 4Ah, 1Eh, 45h or an exception)", 1)
     if len(b) != n:
         raise DecodeError(f"Keller reply to function 0x{func & 0x7F:02X}: expected {n} bytes, got {len(b)}", 0)
     _check_crc(b, f"reply 0x{func:02X}")
@@ -293,6 +311,10 @@ def decode_response(buf: bytes | bytearray, request: bytes | None = None, echo: 
     if func == F48_INIT:
         cls, grp, yr, wk, bf, st = b[2:8]
         return KellerReply(addr, func, stat=st, device_class=cls, group=grp, year=yr, week=wk, buffer=bf)
+    if func == F30_READ_COEFFICIENT:
+        return KellerReply(addr, func, value=struct.unpack(">f", b[2:6])[0])
+    if func == F69_READ_SERIAL:
+        return KellerReply(addr, func, value=struct.unpack(">I", b[2:6])[0])
     if func == F73_READ_FLOAT:
         value = struct.unpack(">f", b[2:6])[0]
     else:
@@ -367,7 +389,7 @@ class KellerStream(ByteStream):
 
 # --------------------------------------------------------------------------- slave side
 def decode_request(buf: bytes | bytearray) -> KellerRequest:
-    """Decode one master request (F48, F73 or F74).
+    """Decode one master request (F48, F73, F74, F30 or F69).
 
     Raises
     ------
@@ -384,7 +406,7 @@ def decode_request(buf: bytes | bytearray) -> KellerRequest:
     if len(b) != n:
         raise DecodeError(f"Keller request 0x{func:02X}: expected {n} bytes, got {len(b)}", 0)
     _check_crc(b, f"request 0x{func:02X}")
-    return KellerRequest(b[0], func, None if func == F48_INIT else b[2])
+    return KellerRequest(b[0], func, None if func in (F48_INIT, F69_READ_SERIAL) else b[2])
 
 
 def encode_f48_response(address: int, *, device_class: int = 5, group: int = 20, year: int = 16,
@@ -411,6 +433,20 @@ def encode_f74_response(address: int, value: int, stat: int = 0) -> bytes:
     if not -2**31 <= value < 2**31:
         raise ValueError(f"Keller F74 value {value!r} does not fit int32")
     return encode_request(address, F74_READ_INT, struct.pack(">i", int(value)) + bytes((stat,)))
+
+
+def encode_f30_response(address: int, value: float) -> bytes:
+    """F30 reply, 8 B: ``addr 1Eh B3 B2 B1 B0 CRC``, the coefficient as f32 big-endian (no STAT)."""
+    if not math.isfinite(value):
+        raise ValueError(f"Keller F30 coefficient {value!r} is not finite")
+    return encode_request(address, F30_READ_COEFFICIENT, struct.pack(">f", value))
+
+
+def encode_f69_response(address: int, serial_number: int) -> bytes:
+    """F69 reply, 8 B: ``addr 45h SN3 SN2 SN1 SN0 CRC``, the serial number as u32 big-endian."""
+    if not 0 <= serial_number < 2**32:
+        raise ValueError(f"Keller F69 serial number {serial_number!r} does not fit u32")
+    return encode_request(address, F69_READ_SERIAL, struct.pack(">I", int(serial_number)))
 
 
 def encode_exception(address: int, function: int, code: int) -> bytes:
