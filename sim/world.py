@@ -6,6 +6,7 @@ x along the normal *into* the wall, z down, y = z x x along the wall.
 """
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 from typing import Any
@@ -197,6 +198,13 @@ class Contact:
     obstacle: str
 
 
+@functools.lru_cache(maxsize=1024)
+def _face(w: Wall) -> tuple[float, float, float, float]:
+    """A wall's unit normal and face point as plain floats (nx, ny, px, py)."""
+    a = math.radians(w.normal_deg)
+    return math.cos(a), math.sin(a), float(w.point[0]), float(w.point[1])
+
+
 def _wall_signed_distance(w: Wall, q: np.ndarray) -> tuple[float, np.ndarray]:
     """Signed distance of point ``q`` (2,) from the solid behind a wall face, and the unit
     push-out direction (2,). The solid is the half-strip beyond the face (``distance <= 0``)
@@ -238,12 +246,14 @@ def hull_contact(world: World, eta: np.ndarray, radius_m: float = HULL_RADIUS_M,
         The capsule (module constants :data:`HULL_RADIUS_M`, :data:`HULL_HALF_AXIS_M`).
     """
     reach = half_axis_m + radius_m
-    p = np.asarray(eta[0:2], dtype=float)
+    x, y = float(eta[0]), float(eta[1])
+    p = np.array([x, y])
     best: Contact | None = None
     pts = None
     for i, w in enumerate(world.walls):
-        if w.clearance(p) > reach and w.distance(p) > 0.0:
-            continue                      # cheap reject: CO far on the water side
+        nx, ny, px, py = _face(w)
+        if nx * (px - x) + ny * (py - y) > reach:
+            continue                      # CO more than the hull's reach in front of the face's plane
         pts = hull_axis(eta, half_axis_m) if pts is None else pts
         for q in pts:
             sd, nrm = _wall_signed_distance(w, q)
@@ -251,9 +261,9 @@ def hull_contact(world: World, eta: np.ndarray, radius_m: float = HULL_RADIUS_M,
             if pen > 0.0 and (best is None or pen > best.penetration_m):
                 best = Contact(pen, nrm, f"wall #{i + 1}")
     for i, post in enumerate(world.posts):
-        c = np.asarray(post.point, dtype=float)
-        if float(np.hypot(*(p - c))) > reach + post.radius:
+        if math.hypot(x - post.point[0], y - post.point[1]) > reach + post.radius:
             continue
+        c = np.asarray(post.point, dtype=float)
         pts = hull_axis(eta, half_axis_m) if pts is None else pts
         dv = pts - c
         dist = np.hypot(dv[:, 0], dv[:, 1])
