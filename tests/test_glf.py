@@ -135,9 +135,9 @@ def test_bit_flipped_archive_is_a_decode_error_naming_the_damage(tmp_path, damag
 def test_member_over_the_read_limit_is_refused_before_inflating(tmp_path):
     from core.protocols.glf import read_glf_members
     p, *_ = _archive(tmp_path)
-    with pytest.raises(DecodeError, match=r"s.glf: member 's.dat' is 322 bytes, over the read limit of 200"):
+    with pytest.raises(DecodeError, match=r"s.glf: member 's.dat' is 324 bytes, over the read limit of 200"):
         read_glf_members(p, limit=200)
-    assert len(read_glf_members(p, limit=400)[2]) == 322
+    assert len(read_glf_members(p, limit=400)[2]) == 324  # two records and the DE DE trailer
 
 
 def test_image_over_16_mib_is_refused_before_decompressing():
@@ -147,3 +147,70 @@ def test_image_over_16_mib_is_refused_before_decompressing():
     struct.pack_into("<II", rec, 37, 0, 70000)      # bearing_start, bearing_end
     with pytest.raises(DecodeError, match="image of 70000 ranges x 70000 beams exceeds 16777216 bytes"):
         decode_glf_record(bytes(rec))
+
+
+# ------------------------------------------------------------------ against pytritech, an independent reader
+def _pytritech():
+    return pytest.importorskip("pytritech.glf", reason="pytritech (test extra) is not installed")
+
+
+def test_written_dat_ends_with_the_de_de_trailer_and_tx_time_is_the_ping_time(tmp_path):
+    from core.protocols.glf import DAT_TRAILER, read_glf_members
+    imgs = _images(2)
+    p = write_glf(tmp_path / "t.glf", imgs)
+    dat = read_glf_members(p)[2]
+    assert dat.endswith(DAT_TRAILER) and DAT_TRAILER == b"\xde\xde"
+    _, back = read_glf(p)
+    assert [b.tx_time for b in back] == [a.time for a in imgs] and back[1].tx_time == 1.3e9 + 0.1
+    assert make_glf_image(imgs[0].image, imgs[0].bearings, 0.02, time=5.0, tx_time=4.9).tx_time == 4.9
+
+
+def test_pytritech_reads_every_image_status_and_tx_time_we_write(tmp_path):
+    ptglf = _pytritech()
+    from core.protocols.glf import GlfStatus, read_glf_status
+    imgs = _images(4, n_r=90, n_b=64)
+    p = write_glf(tmp_path / "log.glf", imgs, status_every=2)
+    with ptglf.GLF(str(p)) as g:
+        assert len(g.images) == 4 and len(g.statuses) == 2
+        for ours, rec in zip(imgs, g.images):
+            pix, (n_b, n_r) = g.extract_image(rec)
+            assert (n_b, n_r) == (64, 90)
+            np.testing.assert_array_equal(np.frombuffer(pix, np.uint8).reshape(n_r, n_b), ours.image)
+            np.testing.assert_array_equal(np.asarray(rec.bearing_table), ours.bearings)
+            assert rec.modulation_freq == ours.modulation_frequency == 37000
+            assert rec.sos_at_xd == pytest.approx(1480.0) and rec.percent_gain == 50
+            # pytritech reads both times the same way (1980 epoch, ms): equal, and 0.1 s apart
+            assert rec.db_tx_time == rec.header.time
+        assert (g.images[1].db_tx_time - g.images[0].db_tx_time).total_seconds() == pytest.approx(0.1, abs=2e-3)  # it truncates to ms
+        assert all(s.record_size == 218 and s.device_id == 0 for s in g.statuses)
+    st = read_glf_status(p)
+    assert [t for t, _, _ in st] == [imgs[1].time, imgs[3].time] and st[0][2] == GlfStatus()
+
+
+def test_a_status_record_with_temperatures_reads_the_same_in_pytritech_and_ours(tmp_path):
+    ptglf = _pytritech()
+    from core.protocols.glf import DAT_TRAILER, GlfStatus, encode_glf_record, read_glf_status
+    st = GlfStatus(bf_version=3, device_id=7, die_t=41.25, tx_t=30.5, psu_t=35.0, afe_t=tuple(20.0 + k for k in range(8)),
+                   packet_count=1234, mac=bytes.fromhex("0050c2123456"), fpga_time=987654321, net_adapter_found=1)
+    img = _images(1, n_r=20, n_b=16)[0]
+    dat = encode_status_record(img.time, 7, st) + encode_glf_record(img) + DAT_TRAILER
+    with zipfile.ZipFile(tmp_path / "s.glf", "w") as zf:  # a file as the Gemini software leaves it
+        zf.writestr("s.cfg", "<GLF/>")
+        zf.writestr("s.dat", dat)
+    with ptglf.GLF(str(tmp_path / "s.glf")) as g:
+        s = g.statuses[0]
+        assert (s.bf_version, s.device_id, s.die_T, s.tx_T, s.psu_T, s.afe3_bot_temp) == (3, 7, 41.25, 30.5, 35.0, 27.0)
+        assert (s.packet_count, s.mac_addr, s.fpga_time, s.net_adap_found) == (1234, st.mac, 987654321, True)
+        assert len(g.images) == 1
+    assert read_glf_status(tmp_path / "s.glf") == [(img.time, 7, st)]
+    _, back = read_glf(tmp_path / "s.glf")  # our reader: the status skipped, the trailer accepted
+    assert len(back) == 1 and np.array_equal(back[0].image, img.image)
+
+
+def test_trailer_anywhere_but_the_end_is_still_an_error(tmp_path):
+    from core.protocols.glf import DAT_TRAILER
+    rec = encode_glf_record(_images(1, 10, 8)[0])
+    with zipfile.ZipFile(tmp_path / "m.glf", "w") as zf:
+        zf.writestr("m.dat", rec + DAT_TRAILER + rec)
+    with pytest.raises(DecodeError, match=rf"m.glf:m.dat: GLF record at offset {len(rec)}: expected '\*' \(2A\), got DE"):
+        read_glf(tmp_path / "m.glf")

@@ -15,13 +15,25 @@ Image record body (after the header)::
     u32 state flags | u32 modulation frequency Hz | f32 aperture | f64 tx time | u16 ping flags
     f32 sound speed | i16 gain % | u8 chirp | u8 sonar type | u8 platform | padding | u16 0xDEDE
 
+Status record body (type 3, 218 B, the layout pytritech reads)::
+
+    u16 bf_version | u16 da_version | u16 flags | u16 device_id | u8 xd_selected | u8 spare
+    4 f64 vga_T1..T4 | f64 psu_T | f64 die_T | f64 tx_T | 8 f64 afe0..3 top/bottom temps
+    u16 link_type | f64 uplink speed | f64 downlink speed | u16 link quality
+    5 u32 packet / receive-error / resent / dropped / unknown counts
+    u32 lost lines | u32 general count | u32 sonar alt IP | u32 surface IP | u32 subnet mask
+    6 B MAC | u32 boot status | u32 boot status DA | u64 FPGA time | u16 DIP switch
+    u16 shutdown status | u8 network adapter found | u8 spare
+
+The ``.dat`` ends with a 2-byte trailer ``DE DE`` after the last record.
+
 The image is range-major: ``range_end - range_start`` rows of ``bearing_end - bearing_start``
 bytes. Range: ``comp = rc & 0x0F if rc & 0x20 else 1 << (rc & 0x0F)``,
 ``range_m = (range_end / comp) * (sos / 2) / (mod_freq / comp)``.
 
-**No public GLF sample exists**: this reader is checked only against our own writer
-(:func:`write_glf`) and the spec (fields after the bearing table, the padding and the XML
-schema of the ``.cfg`` are written our way). H.264-compressed images are refused.
+**No public GLF sample exists**: this reader and writer are checked against the spec and
+pytritech, an independent reader (the XML schema of the ``.cfg`` is our own). H.264-compressed
+images are refused.
 """
 from __future__ import annotations
 
@@ -49,6 +61,9 @@ RECORD_HEADER = struct.Struct("<cBIdBHHH")  # 21 B
 IMAGE_MAGIC = 0xEFEF
 END_TAG = 0xDEDE
 TYPE_IMAGE, TYPE_STATUS = 0, 3
+#: The two bytes closing a ``.dat`` after its last record.
+DAT_TRAILER = struct.pack("<H", END_TAG)
+_STATUS = struct.Struct("<HHHHBB4d3d8dHddH5I5I6sIIQHHBx")  # 218 B
 COMPRESSION_ZLIB, COMPRESSION_NONE, COMPRESSION_H264 = 0, 1, 2
 _TAIL = struct.Struct("<IIfdHfhBBB")  # 35 B after the bearing table
 _TAIL_PAD = 1  # our writer's padding before the end tag (36 B, 4-byte multiple)
@@ -77,6 +92,8 @@ class GlfImage:
         m/s.
     aperture : float
         As stored (deg on the 720i, 120).
+    tx_time : float
+        Transmit time of the ping, s since 1980-01-01 (PAMGuard takes it as the record time).
     gain_percent : int
     """
 
@@ -145,6 +162,73 @@ class GlfConfig:
 
     root: str
     values: tuple[tuple[str, str], ...]
+
+
+@dataclass(frozen=True, slots=True)
+class GlfStatus:
+    """A Gemini status record (type 3) body, 218 B (the module docstring gives the layout).
+
+    Temperatures are deg C, link speeds bit/s, IPs as u32 (little-endian as stored).
+    """
+
+    bf_version: int = 0
+    da_version: int = 0
+    flags: int = 0
+    device_id: int = 0
+    xd_selected: int = 0
+    vga_t: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+    psu_t: float = 0.0
+    die_t: float = 0.0
+    tx_t: float = 0.0
+    afe_t: tuple[float, ...] = (0.0,) * 8
+    link_type: int = 0
+    uplink_speed: float = 0.0
+    downlink_speed: float = 0.0
+    link_quality: int = 0
+    packet_count: int = 0
+    recv_error_count: int = 0
+    resent_packet_count: int = 0
+    dropped_packet_count: int = 0
+    unknown_packet_count: int = 0
+    lost_line_count: int = 0
+    general_count: int = 0
+    sonar_alt_ip: int = 0
+    surface_ip: int = 0
+    subnet_mask: int = 0
+    mac: bytes = bytes(6)
+    boot_status: int = 0
+    boot_status_da: int = 0
+    fpga_time: int = 0
+    dip_switch: int = 0
+    shutdown_status: int = 0
+    net_adapter_found: int = 0
+
+
+def encode_glf_status(st: GlfStatus) -> bytes:
+    """The 218-byte body of a status record."""
+    return _STATUS.pack(st.bf_version, st.da_version, st.flags, st.device_id, st.xd_selected, 0,
+                        *st.vga_t, st.psu_t, st.die_t, st.tx_t, *st.afe_t, st.link_type, st.uplink_speed,
+                        st.downlink_speed, st.link_quality, st.packet_count, st.recv_error_count,
+                        st.resent_packet_count, st.dropped_packet_count, st.unknown_packet_count,
+                        st.lost_line_count, st.general_count, st.sonar_alt_ip, st.surface_ip, st.subnet_mask,
+                        bytes(st.mac), st.boot_status, st.boot_status_da, st.fpga_time, st.dip_switch,
+                        st.shutdown_status, st.net_adapter_found)
+
+
+def decode_glf_status(buf: bytes | memoryview, offset: int = 0) -> GlfStatus:
+    """The status body at ``buf[offset:]`` (after the record header).
+
+    Raises
+    ------
+    DecodeError
+        Fewer than 218 bytes.
+    """
+    if len(buf) - offset < _STATUS.size:
+        raise DecodeError(f"GLF status record body at offset {offset}: {len(buf) - offset} bytes, "
+                          f"need {_STATUS.size}", offset)
+    v = _STATUS.unpack_from(buf, offset)
+    return GlfStatus(v[0], v[1], v[2], v[3], v[4], tuple(v[6:10]), v[10], v[11], v[12], tuple(v[13:21]),
+                     *v[21:36], v[36], *v[37:43])
 
 
 # --------------------------------------------------------------------------- decoding
@@ -286,6 +370,9 @@ def read_glf(path: str | Path | BinaryIO) -> tuple[GlfConfig | None, list[GlfIma
     """Read a GLF file (a path or an open seekable binary file): its configuration and every
     image record, in order.
 
+    The ``.dat`` may end with the ``DE DE`` trailer (as the Gemini software and
+    :func:`write_glf` write it) or not.
+
     Raises
     ------
     DecodeError
@@ -300,6 +387,8 @@ def read_glf(path: str | Path | BinaryIO) -> tuple[GlfConfig | None, list[GlfIma
     images = []
     o = 0
     while o < len(data):
+        if data[o:] == DAT_TRAILER:  # the closing DE DE after the last record
+            break
         try:
             img, n = decode_glf_record(data, o)
         except DecodeError as e:
@@ -308,6 +397,29 @@ def read_glf(path: str | Path | BinaryIO) -> tuple[GlfConfig | None, list[GlfIma
             images.append(img)
         o += n
     return cfg, images
+
+
+def read_glf_status(path: str | Path | BinaryIO) -> list[tuple[float, int, GlfStatus]]:
+    """Every status record of a GLF file: ``(time s since 1980-01-01, device id, status)``.
+
+    Raises
+    ------
+    DecodeError
+        As :func:`read_glf`, or a status record shorter than 218 bytes.
+    """
+    _cfg, _name, data, dat_name = read_glf_members(path)
+    out = []
+    o = 0
+    while o < len(data) and data[o:] != DAT_TRAILER:
+        _img, n = decode_glf_record(data, o)
+        _star, _ver, _length, t, rtype, dev, _node, _spare = RECORD_HEADER.unpack_from(data, o)
+        if rtype == TYPE_STATUS:
+            try:
+                out.append((t, dev, decode_glf_status(data[o:o + n], RECORD_HEADER.size)))
+            except DecodeError as e:
+                raise DecodeError(f"{dat_name}: record at offset {o}: {e}", o) from None
+        o += n
+    return out
 
 
 #: What a damaged ZIP makes :mod:`zipfile` raise (bad headers, CRC, an impossible seek, an
@@ -389,7 +501,7 @@ def _parse_cfg(raw: bytes, name: str) -> GlfConfig:
 # --------------------------------------------------------------------------- encoding
 def make_glf_image(image: np.ndarray, bearings: np.ndarray, bin_m: float, *, time: float = 0.0,
                    sound_speed: float = 1500.0, gain_percent: int = 50, compression: int = COMPRESSION_ZLIB,
-                   device_id: int = 0) -> GlfImage:
+                   device_id: int = 0, tx_time: float | None = None) -> GlfImage:
     """A GLF image from SI values: range_start 0, range_end n_ranges, no range compression,
     and the modulation frequency chosen so that one row is ``bin_m``:
     ``mod_freq = round(sos / (2 bin_m))`` Hz (so the decoded bin is exact to that rounding).
@@ -402,6 +514,8 @@ def make_glf_image(image: np.ndarray, bearings: np.ndarray, bin_m: float, *, tim
         m per row.
     time : float
         s since 1980-01-01.
+    tx_time : float, optional
+        Transmit time of the ping, s since 1980-01-01; default ``time``.
     """
     image = np.asarray(image)
     if image.ndim != 2 or image.dtype != np.uint8:
@@ -417,7 +531,8 @@ def make_glf_image(image: np.ndarray, bearings: np.ndarray, bin_m: float, *, tim
     img = image.copy()
     img.setflags(write=False)
     return GlfImage(float(time), img, bearings.copy(), 0, image.shape[0], 0, 0, image.shape[1], mod,
-                    float(sound_speed), compression, 3, 1, device_id, 0, 0, 120.0, 0.0, 0, gain_percent)
+                    float(sound_speed), compression, 3, 1, device_id, 0, 0, 120.0,
+                    float(time if tx_time is None else tx_time), 0, gain_percent)
 
 
 def encode_glf_record(img: GlfImage) -> bytes:
@@ -450,22 +565,29 @@ def encode_glf_record(img: GlfImage) -> bytes:
     return head + body
 
 
-def encode_status_record(time: float, device_id: int = 0, payload: bytes = b"") -> bytes:
-    """A status record (type 3) with an opaque payload: the reader skips these."""
-    length = RECORD_HEADER.size + len(payload)
-    return RECORD_HEADER.pack(b"*", 1, length, time, TYPE_STATUS, device_id, 0, 0) + payload
+def encode_status_record(time: float, device_id: int = 0, payload: bytes | GlfStatus | None = None) -> bytes:
+    """A status record (type 3): the 218-byte Gemini status body (``payload`` a
+    :class:`GlfStatus`, default one naming ``device_id``), or raw ``payload`` bytes as given
+    (to exercise readers with malformed records)."""
+    if payload is None:
+        payload = GlfStatus(device_id=device_id)
+    body = encode_glf_status(payload) if isinstance(payload, GlfStatus) else bytes(payload)
+    length = RECORD_HEADER.size + len(body)
+    return RECORD_HEADER.pack(b"*", 1, length, time, TYPE_STATUS, device_id, 0, 0) + body
 
 
 def write_glf(path: str | Path, images, config: dict[str, str] | None = None,
               status_every: int = 0) -> Path:
     """Write a GLF file: a ZIP with ``<stem>.cfg`` (XML, our own schema: a ``<GLF>`` root
-    with one element per ``config`` key) and ``<stem>.dat`` (the records).
+    with one element per ``config`` key) and ``<stem>.dat`` (the records, then the ``DE DE``
+    trailer).
 
     Parameters
     ----------
     images : iterable of GlfImage
     status_every : int
-        Insert a status record after every n-th image (0 = none), to exercise readers.
+        Insert a status record (the full 218-byte body) after every n-th image (0 = none),
+        as the Gemini software logs them about once a second.
     """
     path = Path(path)
     root = ET.Element("GLF")
@@ -476,7 +598,8 @@ def write_glf(path: str | Path, images, config: dict[str, str] | None = None,
     for i, img in enumerate(images, 1):
         dat.write(encode_glf_record(img))
         if status_every and i % status_every == 0:
-            dat.write(encode_status_record(img.time, img.device_id, b"\x00" * 16))
+            dat.write(encode_status_record(img.time, img.device_id))
+    dat.write(DAT_TRAILER)
     with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_STORED) as zf:
         zf.writestr(path.stem + ".cfg", cfg)
         zf.writestr(path.stem + ".dat", dat.getvalue())
