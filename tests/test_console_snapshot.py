@@ -3,6 +3,9 @@
 ``tests/data/paper_calm_seed1.replay.gz`` holds the channel messages (the exact wire bytes:
 ``T`` + JSON telemetry, ``F`` + frame) of a real engine on the paper-calm simulator at seed 1,
 run in lockstep: telemetry every 0.2 s of simulated time for 25 s, then the last sonar frame.
+``tests/data/tank_corner_seed1.replay.gz`` the same from the tank-circuit at seed 1 from 111 s
+to 136 s: the first corner ahead, then CORNER, the last frame's fix with a second line, its
+corner and a wall end seen.
 Wall-clock figures (loop compute times, fix compute_ms) are replaced by fixed values. It is a
 recording, not regenerated per run, so the screens do not move when the simulator is retuned;
 ``test_recording_matches_the_engine_telemetry_schema`` catches schema drift. Regenerate with
@@ -32,6 +35,11 @@ from core.server import frame_message, make_engine
 from sim.serve import scenario_parts
 
 REPLAY = Path(__file__).parent / "data" / "paper_calm_seed1.replay.gz"
+#: tank-circuit at seed 1, 111-136 s: along the west wall up to the first corner and into the
+#: turn (CORNER), the new wall's line ending at the old one, which is the second line
+CORNER_REPLAY = Path(__file__).parent / "data" / "tank_corner_seed1.replay.gz"
+#: what each recording is: (scenario, seed, start_s, seconds)
+RECORDINGS = {REPLAY: ("paper-calm", 1, 0.0, 25.0), CORNER_REPLAY: ("tank-circuit", 1, 111.0, 25.0)}
 
 LOOP = {"rate_hz": 50.0, "period_ms_mean": 20.0, "period_ms_p99": 20.0, "period_ms_max": 20.0,
         "link_period_ms_mean": 20.0, "link_period_ms_p99": 20.0, "link_period_ms_max": 20.0,
@@ -55,12 +63,16 @@ class ReplaySource:
         return {"ok": False, "op": cmd.get("op"), "error": "replay: no core"}
 
 
-def record(path: Path = REPLAY, seconds: float = 25.0, every_s: float = 0.2) -> None:
-    """Run the real engine in lockstep and write its channel messages to ``path``."""
+def record(path: Path = REPLAY, scenario: str = "paper-calm", seed: int = 1, start_s: float = 0.0,
+           seconds: float = 25.0, every_s: float = 0.2) -> None:
+    """Run the real engine in lockstep and write its channel messages to ``path``: armed at
+    0 s, unrecorded up to ``start_s``, then telemetry every ``every_s`` for ``seconds``."""
     from core.clock import run_lockstep
-    parts = scenario_parts("paper-calm", 1)
+    parts = scenario_parts(scenario, seed)
     engine, link = make_engine(parts, None), parts.link
     assert engine.command({"op": "arm"})["ok"]
+    if start_s > 0.0:
+        run_lockstep(engine, link, start_s)
     msgs = []
     for _ in range(int(round(seconds / every_s))):
         run_lockstep(engine, link, every_s)
@@ -100,18 +112,29 @@ def recording():
     return tels, packet
 
 
-def test_recording_matches_the_engine_telemetry_schema(recording):
+@pytest.fixture(scope="module")
+def corner_recording():
+    tels, packet = load(CORNER_REPLAY)
+    fix = packet.fix
+    assert tels[-1]["mode"] == "CORNER" and fix["others"] and any(fix["end_seen"])
+    assert all(math.isfinite(v) for v in fix["others"][0]["corner"] + fix["extent"])
+    return tels, packet
+
+
+@pytest.mark.parametrize("path", list(RECORDINGS), ids=lambda p: p.name)
+def test_recording_matches_the_engine_telemetry_schema(path):
     from core.clock import run_lockstep
-    parts = scenario_parts("paper-calm", 1)
+    parts = scenario_parts(RECORDINGS[path][0], 1)
     engine, link = make_engine(parts, None), parts.link
     engine.command({"op": "arm"})
     run_lockstep(engine, link, 1.0)
     fresh = engine.telemetry()
     link.close()
-    rec = recording[0][-1]
+    rec = load(path)[0][-1]
     assert set(fresh) <= set(rec), f"telemetry keys not in the recording: {set(fresh) - set(rec)}"
-    for block in ("estimate", "setpoint", "gains", "errors", "loop"):
+    for block in ("estimate", "setpoint", "gains", "errors", "loop", "consistency", "situation"):
         assert set(fresh[block]) <= set(rec[block]), block
+    assert set(fresh["fix"]) <= set(rec["fix"]), "fix"
 
 
 def _replay(recording, alternatives=False):
@@ -132,8 +155,8 @@ def _replay(recording, alternatives=False):
     return run_before
 
 
-def _app():
-    return ConsoleApp(ReplaySource(), "replay paper-calm seed 1", poll=False)
+def _app(label: str = "replay paper-calm seed 1"):
+    return ConsoleApp(ReplaySource(), label, poll=False)
 
 
 def test_main_screen_160x50(snap_compare, recording):
@@ -152,13 +175,27 @@ def test_main_screen_120x40(snap_compare, recording):
     assert snap_compare(_app(), terminal_size=(120, 40), run_before=_replay(recording))
 
 
+CORNER_LABEL = "replay tank-circuit seed 1"
+
+
+def test_corner_screen_160x50(snap_compare, corner_recording):
+    """CORNER in the mode bar; on the fan the new wall over its extent up to the end seen,
+    the old wall as the second line, the corner; the estimate's 1-sigma and consistency."""
+    assert snap_compare(_app(CORNER_LABEL), terminal_size=(160, 50), run_before=_replay(corner_recording))
+
+
+def test_corner_screen_120x40(snap_compare, corner_recording):
+    """The same at 120x40: the extent and the second line on two legend rows."""
+    assert snap_compare(_app(CORNER_LABEL), terminal_size=(120, 40), run_before=_replay(corner_recording))
+
+
 # ---------------------------------------------------------------------- layout checks
 # The real app and widgets, fed the recording, at the sizes operators use: what each text
 # panel paints (its rows, render_line) against the width it is given.
 
-def _run(recording, size, body, alternatives=False):
+def _run(recording, size, body, alternatives=False, label="replay paper-calm seed 1"):
     async def main():
-        app = _app()
+        app = _app(label)
         async with app.run_test(size=size) as pilot:
             await _replay(recording, alternatives)(pilot)
             await pilot.pause()
@@ -195,10 +232,15 @@ def test_links_panel_shows_every_line_unwrapped_at_160x50(recording):
     _run(recording, (160, 50), body)
 
 
+@pytest.mark.parametrize("which", ["calm", "corner"])
 @pytest.mark.parametrize("size", [(160, 50), (120, 40), (80, 24)])
-def test_no_panel_line_wraps_or_is_cut(recording, size):
+def test_no_panel_line_wraps_or_is_cut(recording, corner_recording, size, which):
     """Every text panel shown: no line longer than its width, and as many rows as lines (no
     wrapped row pushing a line out); the fan's legend rows and labels fit the fan."""
+    rec = recording if which == "calm" else corner_recording
+    first = (" frame 50  RANSAC x  2.49 m psi", " RANSAC x  2.49 m psi") if which == "calm" else \
+        (" frame 272  RANSAC x  2.29 m psi", " RANSAC x  2.29 m psi")
+
     async def body(app, pilot):
         for w in _text_panels(app):
             lines = w.text.plain.split("\n")
@@ -210,10 +252,10 @@ def test_no_panel_line_wraps_or_is_cut(recording, size):
         fan = app.screen.query_one(SonarFan)
         assert fan.legend and all(len(row) <= fan.size.width for row in fan.legend)
         fan_rows = _rows(fan)
-        assert fan_rows[0].startswith((" frame 50  RANSAC x  2.49 m psi", " RANSAC x  2.49 m psi"))
+        assert fan_rows[0].startswith(first)
         for lab in ("0\u00b0", "-60\u00b0", "+60\u00b0", "2m", "4m"):  # whole, not cut at the edges
             assert any(lab in r for r in fan_rows[1:]), f"fan label {lab} at {size}"
-    _run(recording, size, body)
+    _run(rec, size, body)
 
 
 def test_mode_bar_fits_any_width(recording):
@@ -348,6 +390,134 @@ def test_recorded_fix_is_drawn_where_the_fan_geometry_puts_it(recording):
     assert X[i] == pytest.approx(packet.fix["x"] / math.cos(packet.fix["psi"]), abs=0.05)
 
 
+def _fan_colours(fan) -> set[tuple[int, int, int]]:
+    """The colours of the fan's pixels (both halves of each cell), legend rows left out."""
+    out = set()
+    for y in range(len(fan.legend), fan.size.height):
+        for seg in fan.render_line(y):
+            for c in (seg.style.color, seg.style.bgcolor) if seg.style else ():
+                if c is not None and c.triplet is not None:
+                    out.add(tuple(c.triplet))
+    return out
+
+
+def test_fan_draws_the_second_line_the_corner_and_the_end_only_when_the_fix_has_them(
+        recording, corner_recording):
+    """The corner frame: the fitted line (yellow) and, in their own colours, the second line
+    (white) and the end tick and corner diamond (magenta); the paper-calm frame (no end, no
+    second line): the fitted line only."""
+    from console.widgets.sonar import _OVERLAY_RGB, FIT, MARK, OTHER
+    seen = {}
+    for name, rec in (("calm", recording), ("corner", corner_recording)):
+        async def body(app, pilot, name=name):
+            seen[name] = _fan_colours(app.screen.query_one(SonarFan))
+        _run(rec, (160, 50), body)
+    fit, other, mark = _OVERLAY_RGB[FIT], _OVERLAY_RGB[OTHER], _OVERLAY_RGB[MARK]
+    assert {fit, other, mark} <= seen["corner"]
+    assert fit in seen["calm"] and other not in seen["calm"] and mark not in seen["calm"]
+
+
+def test_fitted_line_is_drawn_over_the_visible_extent_only(corner_recording):
+    """Each point of the drawn wall line lies within the fix's extent along the wall; the
+    second line only on the sonar's side of the wall (where the fan can see it)."""
+    from console.widgets.sonar import FanGeometry, near_side_points, wall_line_points
+    _, packet = corner_recording
+    fix = packet.fix
+    geo = FanGeometry(88, 31, packet.bearings, packet.range_start, packet.bin_m, packet.image.shape[0])
+    x, psi, (lo, hi) = fix["x"], fix["psi"], fix["extent"]
+    X, Y = wall_line_points(x, psi, geo, fix["extent"])
+    s = X * math.sin(psi) + Y * math.cos(psi)            # along the wall ({I} y), as the core's extent
+    assert X.size > 10 and s.min() >= lo - 1e-9 and s.max() <= hi + 1e-9
+    assert s.min() < lo + 0.1 and s.max() > hi - 0.1    # and all of it
+    Xf, _ = wall_line_points(x, psi, geo)
+    assert Xf.size > X.size                               # the unbounded line runs further
+    X2, Y2 = near_side_points(fix["others"][0], x, psi, geo)
+    assert X2.size > 10 and (X2 * math.cos(psi) - Y2 * math.sin(psi) <= x + 1.0 / geo.scale).all()
+
+
+@pytest.mark.parametrize("size", [(160, 50), (120, 40), (80, 24)])
+def test_fan_legend_says_the_extent_the_end_and_the_second_line(corner_recording, size):
+    """The legend rows under the fit's: the extent (m along the wall), the end seen, the
+    second line's angle and the corner, in words where they fit."""
+    fix = corner_recording[1].fix
+    lo, hi = fix["extent"]
+    ang, cs = fix["others"][0]["angle_deg"], fix["others"][0]["corner_s"]
+
+    async def body(app, pilot):
+        fan = app.screen.query_one(SonarFan)
+        text = " ".join(_rows(fan)[1:len(fan.legend)])
+        assert f"{lo:+.1f}..{hi:+.1f}" in text and f"{ang:+.0f}\u00b0" in text and f"{cs:+.1f}" in text
+        if size[0] >= 120:
+            assert "wall" in text and "end" in text and "2nd" in text and "corner" in text, text
+    _run(corner_recording, size, body, label=CORNER_LABEL)
+
+
+def _with(tel: dict, **blocks) -> dict:
+    out = dict(tel)
+    for k, v in blocks.items():
+        out[k] = {**(tel.get(k) or {}), **v} if isinstance(v, dict) else v
+    return out
+
+
+@pytest.mark.parametrize("width", [160, 120, 80])
+def test_modes_to_act_on_stand_out_in_the_mode_bar(recording, width):
+    """Every engine mode has its own badge; WALL END, TOO NEAR, LOST WALL and FAILSAFE bold,
+    their reason in the badge's colour; LOST WALL counts towards FAILSAFE, red once the alarm
+    is up; the bar still fits."""
+    from console.widgets.panels import ACT_MODES, LOST_ALARM_STYLE, MODE_STYLES, ModeBar
+    from core.engine import MODES
+    assert set(MODES) <= set(MODE_STYLES) and set(ACT_MODES) == {"WALL END", "TOO NEAR", "LOST WALL", "FAILSAFE"}
+
+    def styles(bar):
+        return {bar.text.plain[sp.start:sp.end].strip(): str(sp.style) for sp in bar.text.spans}
+
+    async def body(app, pilot):
+        bar = app.query_one(ModeBar)
+        tel = recording[0][-1]
+        for mode in MODES:
+            bar.telemetry = _with(tel, mode=mode, mode_reason=f"why {mode}")
+            st = styles(bar)
+            assert st[mode] == MODE_STYLES[mode] and bar.text.cell_len <= width
+            assert st[f"why {mode}"] == ACT_MODES.get(mode, "bold")
+            assert ("bold" in st[mode]) == (mode in ACT_MODES or mode == "CORE LOST")
+        lost = _with(tel, mode="LOST WALL", mode_reason="no accepted fix for 3.0 s",
+                     situation={"lost_for_s": 12.04, "lost_level": "alarm"})
+        bar.telemetry = lost
+        plain, st = bar.text.plain, styles(bar)
+        assert bar.text.cell_len <= width and st["LOST WALL"] == LOST_ALARM_STYLE
+        count = "ALARM lost 12.0 s, FAILSAFE (zero) at 30 s" if width >= 120 else "ALARM 12/30 s"
+        assert count in plain and st[count] == LOST_ALARM_STYLE, plain
+        bar.telemetry = _with(lost, situation={"lost_for_s": 4.0, "lost_level": "warning"})
+        assert styles(bar)["LOST WALL"] == MODE_STYLES["LOST WALL"] and "ALARM" not in bar.text.plain
+    _run(recording, (width, 24 if width == 80 else 40), body)
+
+
+@pytest.mark.parametrize("size", [(160, 50), (80, 24)])
+def test_estimate_panel_shows_one_sigma_and_the_consistency_monitor(recording, size):
+    """1-sigma of x in cm and psi in degrees from the core's var_x / var_psi; the
+    consistency monitor's mean NIS against its limit, INCONSISTENT in bold red on its alert."""
+    from console.widgets.panels import EstimatePanel
+
+    async def body(app, pilot):
+        panel = app.query_one(EstimatePanel)
+        tel = recording[0][-1]
+        e = tel["estimate"]
+        sx, sp = f"{100 * math.sqrt(e['var_x']):.1f} cm", f"{math.degrees(math.sqrt(e['var_psi'])):.1f}\u00b0"
+        plain = panel.text.plain
+        assert sx in plain and sp in plain and "consistent" in plain and "INCONSISTENT" not in plain
+        panel.telemetry = _with(tel, estimate={"var_x": 0.25 ** 2, "var_psi": math.radians(12.0) ** 2},
+                                consistency={"nis_mean": 14.2, "n": 10, "alert": True})
+        plain = panel.text.plain
+        assert "25.0 cm" in plain and "12.0\u00b0" in plain and "14.20" in plain and "INCONSISTENT" in plain
+        bad = [sp for sp in panel.text.spans if panel.text.plain[sp.start:sp.end] == "INCONSISTENT"]
+        assert bad and str(bad[0].style) == "bold red"
+        assert max(cell_len(ln) for ln in plain.split("\n")) <= panel.size.width
+        panel.telemetry = _with(tel, estimate={"var_x": None, "var_psi": None})
+        assert "-- cm" in panel.text.plain and "--\u00b0" in panel.text.plain
+    _run(recording, size, body)
+
+
 if __name__ == "__main__" and "--record" in sys.argv:
-    record()
-    print(f"wrote {REPLAY} ({REPLAY.stat().st_size} bytes)")
+    for path, (name, seed, start_s, seconds) in RECORDINGS.items():
+        record(path, name, seed, start_s, seconds)
+        print(f"wrote {path} ({path.stat().st_size} bytes)")

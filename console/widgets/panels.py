@@ -78,17 +78,30 @@ class TextPanel(Widget):
         self.update_text()
 
 
+#: the mode's badge: the happy path and CORNER (turned on its own) plain; the modes an operator
+#: must act on (:data:`ACT_MODES`) bold on orange to red, the nearer to FAILSAFE the redder
 MODE_STYLES = {"DISARMED": "black on grey70", "SEARCHING": "black on yellow",
-               "SERVOING": "black on green", "LOST WALL": "black on dark_orange",
-               "FAILSAFE": "white on red", "CORE LOST": "bold white on red"}
+               "SERVOING": "black on green", "CORNER": "black on cyan",
+               "WALL END": "bold black on orange1", "TOO NEAR": "bold white on dark_orange3",
+               "LOST WALL": "bold black on dark_orange", "FAILSAFE": "bold white on red",
+               "CORE LOST": "bold white on red"}
+#: LOST WALL once the alarm is up (``situation.lost_level``, after ``lost_hold_s``)
+LOST_ALARM_STYLE = "bold white on red3"
+#: modes an operator must act on: the reason is shown in the badge's colour too
+ACT_MODES = {"WALL END": "bold orange1", "TOO NEAR": "bold dark_orange3",
+             "LOST WALL": "bold dark_orange", "FAILSAFE": "bold red"}
 
 
 class ModeBar(TextPanel):
     """Top line: mode and reason, armed state, core time, fix age and counts, core link.
 
-    It is one row: on a narrow screen the core address goes first, then the fix counts
-    shorten ("fixes 50 ok/0 rej"), then go (for a long reason: the reason matters more), and a
-    reason that still does not fit is cut with an ellipsis.
+    The modes an operator must act on (WALL END, TOO NEAR, LOST WALL, FAILSAFE) stand out:
+    a bold badge on orange to red and the reason in its colour. In LOST WALL the bar counts
+    towards FAILSAFE from the telemetry's ``situation`` ("lost 12.0 s, FAILSAFE (zero) at
+    30 s"), red once the alarm is up. It is one row: on a narrow screen the core address goes
+    first, then the fix counts shorten ("fixes 50 ok/0 rej"), then go (for a long reason: the
+    reason matters more), the LOST WALL count shortens ("12/30 s"), and a reason that still
+    does not fit is cut with an ellipsis.
     """
 
     telemetry: reactive[dict | None] = reactive(None, repaint=False)
@@ -130,6 +143,17 @@ class ModeBar(TextPanel):
         return t
 
     @staticmethod
+    def _lost_count(tel: dict) -> tuple[str, str]:
+        """In LOST WALL: (long, short) count towards FAILSAFE from ``situation``, else ("", "")."""
+        sit = tel.get("situation") or {}
+        lost, fs = sit.get("lost_for_s"), sit.get("lost_failsafe_s")
+        if tel.get("mode") != "LOST WALL" or lost is None or fs is None:
+            return "", ""
+        alarm = "ALARM " if sit.get("lost_level") == "alarm" else ""
+        return (f" {alarm}lost {lost:.1f} s, FAILSAFE ({sit.get('failsafe_action', '?')}) at {fs:g} s ",
+                f" {alarm}{lost:.0f}/{fs:g} s ")
+
+    @staticmethod
     def _status(tel: dict, address: str, width: int) -> Text:
         mode = tel.get("mode", "?")
         est = tel.get("estimate") or {}
@@ -138,17 +162,21 @@ class ModeBar(TextPanel):
         armed = "ARMED" if tel.get("armed") else "disarmed"
         head = cell_len(f" {mode}   ") + cell_len(f"\u2502 {armed}") + cell_len(times)
         reason = str(tel.get("mode_reason", ""))
+        count_long, count_short = ModeBar._lost_count(tel)
         long_fixes, short_fixes = f" \u2502 fixes {ok} ok / {rej} rejected", f" \u2502 fixes {ok} ok/{rej} rej"
-        for core, fixes in ((f" \u2502 core {address}", long_fixes), ("", long_fixes), ("", short_fixes),
-                            ("", "")):
-            if head + cell_len(reason) + cell_len(fixes) + cell_len(core) <= width:
+        for core, fixes, count in ((f" \u2502 core {address}", long_fixes, count_long), ("", long_fixes, count_long),
+                                   ("", short_fixes, count_long), ("", "", count_long), ("", "", count_short)):
+            if head + cell_len(reason) + cell_len(fixes) + cell_len(core) + cell_len(count) <= width:
                 break
-        room = width - head - cell_len(fixes) - cell_len(core)
+        room = width - head - cell_len(fixes) - cell_len(core) - cell_len(count)
         if cell_len(reason) > room:  # the reason shortens last, and keeps its start
             reason = reason[:max(room - 1, 0)] + "\u2026" if room > 1 else ""
+        alarm = (tel.get("situation") or {}).get("lost_level") == "alarm" and mode == "LOST WALL"
         t = Text()
-        t.append(f" {mode} ", style=MODE_STYLES.get(mode, "reverse"))
-        t.append(f" {reason} ", style="bold")
+        t.append(f" {mode} ", style=LOST_ALARM_STYLE if alarm else MODE_STYLES.get(mode, "reverse"))
+        if count:
+            t.append(count, style=LOST_ALARM_STYLE if alarm else "bold black on dark_orange")
+        t.append(f" {reason} ", style="bold red" if alarm else ACT_MODES.get(mode, "bold"))
         t.append("\u2502 ")
         t.append(armed, style="bold green" if tel.get("armed") else "grey70")
         t.append(times)
@@ -158,12 +186,31 @@ class ModeBar(TextPanel):
         return t
 
 
+def sigma_texts(est: dict) -> tuple[str, str]:
+    """The estimate's 1-sigma uncertainty as shown: x in cm (from ``var_x``, m^2) and psi in
+    degrees (from ``var_psi``, rad^2); "--" where the core sent none."""
+    vx, vp = est.get("var_x"), est.get("var_psi")
+    sx = fmt(None if vx is None or vx < 0 else 100.0 * math.sqrt(vx), ".1f")
+    sp = fmt(None if vp is None or vp < 0 else math.degrees(math.sqrt(vp)), ".1f")
+    return f"{sx} cm", f"{sp}\u00b0"
+
+
+def nis_text(v) -> str:
+    """A mean normalised innovation squared, two decimals (none from 100 on: it fits)."""
+    return fmt(v, ".2f" if v is None or abs(v) < 100 else ".0f")
+
+
 class EstimatePanel(TextPanel):
-    """The fused estimate (x, psi, z, ydot, u, v, w, r, phi, theta) against setpoint and truth.
+    """The fused estimate (x, psi, z, ydot, u, v, w, r, phi, theta) against setpoint and truth,
+    its uncertainty and the estimator's consistency.
 
     Six lines: the attitude shares the header line (NOT VALID takes its place when the
-    estimate is not), the rates and the fix age the last; on a narrow screen (under 48
-    columns) the rates, attitude and fix age take three shorter lines, so that no line wraps.
+    estimate is not), the rates and the fix age the last. Right of the table, the x and psi
+    rows give their 1-sigma (``estimate.var_x`` in cm, ``var_psi`` in degrees) and the z and
+    ydot rows the consistency monitor (``consistency``: the mean normalised innovation
+    squared against its limit, over how many fixes; INCONSISTENT in bold red when the core
+    says so). On a narrow screen (under 48 columns) the rates, attitude and fix age take three
+    shorter lines and the uncertainty and consistency two more, so that no line wraps.
     """
 
     telemetry: reactive[dict | None] = reactive(None, repaint=False)
@@ -191,8 +238,21 @@ class EstimatePanel(TextPanel):
                 ("psi", "\u00b0", deg(e.get("psi")), sp.get("psi_d_deg"), tr.get("psi_deg")),
                 ("z", "m", e.get("z"), sp.get("z_d"), tr.get("z")),
                 ("ydot", "m/s", e.get("ydot"), sp.get("ydot_d"), tr.get("ydot")))
-        for name, unit, v, s, tv in rows:
-            t.append(f"  {name:<5}{unit:<4}{fmt(v, '9.3f')}{fmt(s, '9.3f')}{fmt(tv, '9.3f')}\n")
+        sx, spsi = sigma_texts(e)
+        con = tel.get("consistency") or {}
+        bad = bool(con.get("alert"))
+        state = ("INCONSISTENT" if bad else "consistent", "bold red" if bad else "green")
+        nis = f"NIS {nis_text(con.get('nis_mean'))} (limit {fmt(con.get('limit'), 'g')})"
+        fixes = f", {con.get('n', 0)}/{con.get('window', '?')} fixes"
+        right = ((("1\u03c3 ", "grey70"), (sx, "")), (("1\u03c3 ", "grey70"), (spsi, "")),
+                 ((nis, "bold red" if bad else ""),), (state, (fixes, "grey70")))
+        for (name, unit, v, s, tv), extra in zip(rows, right):
+            t.append(f"  {name:<5}{unit:<4}{fmt(v, '9.3f')}{fmt(s, '9.3f')}{fmt(tv, '9.3f')}")
+            if wide:
+                t.append("   ")
+                for text, style in extra:
+                    t.append(text, style=style)
+            t.append("\n")
         uvw = f"  u {fmt(e.get('u'), '+.3f')}  v {fmt(e.get('v'), '+.3f')}  w {fmt(e.get('w'), '+.3f')} m/s"
         r = f"r {fmt(deg(e.get('r')), '+.1f')} \u00b0/s"
         age = f"fix age {fmt(e.get('fix_age_s'), '.2f')} s"
@@ -201,6 +261,11 @@ class EstimatePanel(TextPanel):
         else:
             t.append(f"{uvw}\n  {r}  {att}\n  {age}")
             t.append("  NOT VALID" if invalid else "", style="bold red")
+            t.append("\n  1\u03c3 ", style="grey70")
+            t.append(f"x {sx}  psi {spsi}")
+            t.append(f"\n  NIS {nis_text(con.get('nis_mean'))}/{fmt(con.get('limit'), 'g')}"
+                     f" over {con.get('n', 0)} fixes: ", style="bold red" if bad else "")
+            t.append(*state)
         return t
 
 

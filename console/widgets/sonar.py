@@ -1,5 +1,13 @@
 """The sonar fan: the latest frame resampled to the widget, with fits and setpoint overlaid.
 
+What the frame's fix says is drawn as it says it (nothing is re-fitted here): the wall's line
+over its visible extent only (``fix.extent``, along the wall from the sonar's foot point),
+a magenta tick across it at each end the fan sees past (``fix.end_seen``), further lines
+(``fix.others``, a second wall) in white on the sonar's side of the wall, where they can be
+seen, and the corner point where the second meets the wall as a magenta diamond. Both lines
+are dashed over the returns, which show between the dashes. The second legend row says the
+same in words, each item marked in its colour.
+
 Drawn with the line API: each terminal cell is two pixels stacked (upper half block, the
 foreground colour the upper pixel, the background the lower), so the fan has double vertical
 resolution and square-ish pixels. The polar -> pixel lookup is computed once per widget size
@@ -21,11 +29,12 @@ from textual.widget import Widget
 
 # palette: 0..N_LEVELS-1 sonar intensity, then overlay colours
 N_LEVELS = 16
-BG, RING, INLIER, OUTLIER, FIT, DESIRED, LSQ, HOUGH = range(N_LEVELS, N_LEVELS + 8)
-N_COLOURS = N_LEVELS + 8
+BG, RING, INLIER, OUTLIER, FIT, DESIRED, LSQ, HOUGH, OTHER, MARK = range(N_LEVELS, N_LEVELS + 10)
+N_COLOURS = N_LEVELS + 10
 _OVERLAY_RGB = {
     BG: (0, 0, 0), RING: (90, 90, 90), INLIER: (0, 255, 90), OUTLIER: (255, 40, 40),
     FIT: (255, 255, 0), DESIRED: (0, 220, 255), LSQ: (255, 0, 255), HOUGH: (80, 120, 255),
+    OTHER: (255, 255, 255), MARK: (255, 0, 255),
 }
 
 
@@ -48,6 +57,17 @@ _COLOURS = _palette()
 #: STYLES[top * N_COLOURS + bottom]: upper-half-block foreground top, background bottom
 STYLES = [Style(color=_COLOURS[t], bgcolor=_COLOURS[b]) for t in range(N_COLOURS) for b in range(N_COLOURS)]
 LABEL_STYLE = Style(color="white", bgcolor="black", bold=True)
+#: a legend item's swatch: the colour it is drawn in on the fan
+SWATCH = {c: Style(color=_COLOURS[c], bgcolor="black", bold=True) for c in (FIT, OUTLIER, OTHER, MARK)}
+LINE_MARK, END_MARK, CORNER_MARK = "\u2501", "\u2503", "\u25c7"
+#: half-length of an end tick across the wall's line and the corner diamond's radius: this
+#: many metres, but from 1 to TICK_PX pixels (a small fan would be covered by them)
+TICK_M, TICK_PX = 0.3, 2
+
+
+def tick_px(geo: "FanGeometry") -> int:
+    """Half-length of the end ticks and radius of the corner diamond on ``geo``, pixels."""
+    return max(1, min(TICK_PX, round(TICK_M * geo.scale)))
 HALF = "\u2580"
 _SEGMENTS: dict[tuple[int, int], Segment] = {}  # (colour code, run length) -> Segment (immutable)
 
@@ -119,21 +139,75 @@ class FanGeometry:
         return (r <= self.range_max) & (r >= self.range_start) & (b >= self.b_lo) & (b <= self.b_hi)
 
 
-def wall_line_points(x: float, psi: float, geo: FanGeometry) -> tuple[np.ndarray, np.ndarray]:
+def _finite(*v) -> bool:
+    return all(a is not None and math.isfinite(a) for a in v)
+
+
+def wall_line_points(x: float, psi: float, geo: FanGeometry, extent: tuple | None = None
+                     ) -> tuple[np.ndarray, np.ndarray]:
     """Points of the wall line ``X cos(psi) - Y sin(psi) = x`` inside the fan, metres.
 
     x : distance from the sonar to the wall, m; psi : wall-relative yaw, rad (0 facing the
-    wall, clockwise positive), as in :class:`core.detect.WallFix`.
+    wall, clockwise positive), as in :class:`core.detect.WallFix`; extent : (s_min, s_max),
+    m along the wall from the foot of the perpendicular (``fix.extent``, the direction
+    (sin psi, cos psi), :mod:`core.detect.extent`): only that part (None or NaN: all of it).
     """
-    if not (math.isfinite(x) and math.isfinite(psi)):
+    if not _finite(x, psi):
         return np.zeros(0), np.zeros(0)
     R = geo.range_max
-    s = np.linspace(-R, R, int(4 * R * geo.scale) + 2)
+    lo, hi = (extent if extent is not None and _finite(*extent) else (-R, R))
+    lo, hi = max(lo, -R), min(hi, R)
+    if hi < lo:
+        return np.zeros(0), np.zeros(0)
+    s = np.linspace(lo, hi, int(2 * (hi - lo) * geo.scale) + 2)
     # foot of the perpendicular at x * n, n = (cos psi, -sin psi); direction (sin psi, cos psi)
     X = x * math.cos(psi) + s * math.sin(psi)
     Y = -x * math.sin(psi) + s * math.cos(psi)
     keep = geo.in_fan(X, Y)
     return X[keep], Y[keep]
+
+
+def wall_point(x: float, psi: float, s: float) -> tuple[float, float]:
+    """The point ``s`` m along the wall line (x, psi) from the foot of the perpendicular, (X, Y) m."""
+    return (x * math.cos(psi) + s * math.sin(psi), -x * math.sin(psi) + s * math.cos(psi))
+
+
+def near_side_points(line: dict, x: float, psi: float, geo: FanGeometry
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    """Points of a further line (``fix.others[i]``: x, psi) on the sonar's side of the wall
+    line (x, psi), where the fan can see it (past the wall it would be behind it), m."""
+    X, Y = wall_line_points(line.get("x"), line.get("psi"), geo)
+    if _finite(x, psi) and X.size:
+        keep = X * math.cos(psi) - Y * math.sin(psi) <= x + 1.0 / geo.scale
+        X, Y = X[keep], Y[keep]
+    return X, Y
+
+
+def dashes(X: np.ndarray, Y: np.ndarray, geo: FanGeometry) -> tuple[np.ndarray, np.ndarray]:
+    """Every other pixel of a line given as points in order along it (sonar frame, m)."""
+    if X.size == 0:
+        return X, Y
+    r, c = geo.to_px(X, Y)
+    new = np.ones(X.size, dtype=bool)
+    new[1:] = (r[1:] != r[:-1]) | (c[1:] != c[:-1])
+    keep = (np.cumsum(new) - 1) % 2 == 0
+    return X[keep], Y[keep]
+
+
+def diamond_points(X0: float, Y0: float, geo: FanGeometry) -> tuple[np.ndarray, np.ndarray]:
+    """A hollow diamond of :func:`tick_px` pixels' radius around (X0, Y0), m."""
+    px = tick_px(geo)
+    a = np.linspace(0.0, 2.0 * math.pi, 16 * px + 1)
+    k = px / geo.scale / (np.abs(np.cos(a)) + np.abs(np.sin(a)))
+    return X0 + k * np.cos(a), Y0 + k * np.sin(a)
+
+
+def tick_points(X0: float, Y0: float, dX: float, dY: float, geo: FanGeometry
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """A short stroke of 2 :func:`tick_px` pixels through (X0, Y0) along the unit vector (dX, dY), m."""
+    px = tick_px(geo)
+    t = np.linspace(-px, px, 4 * px + 1) / geo.scale
+    return X0 + t * dX, Y0 + t * dY
 
 
 class SonarFan(Widget):
@@ -158,6 +232,7 @@ class SonarFan(Widget):
         self._strips: list[Strip] = []
         self._dirty = True
         self.legend: list[str] = []  # the rows above the fan
+        self._legend_items: list[list] = []  # the same, as (text, Style) pieces
 
     def watch_frame(self) -> None:
         self._dirty = True
@@ -189,12 +264,15 @@ class SonarFan(Widget):
         return geo
 
     def _legend_rows(self, width: int) -> int:
-        """Legend rows above the fan: one, and with the fits overlay one more for LSQ and
-        Hough, or two where they do not fit side by side. Set by the width and the overlay
-        alone (not by the values), so the fan does not jump between frames."""
+        """Legend rows above the fan: two (the fit; the wall's extent and the second line), and
+        with the fits overlay one more for LSQ and Hough, or two where they do not fit side by
+        side. Set by the width and the overlay alone (not by the values), so the fan does not
+        jump between frames."""
+        rows = 2 + self._extent_split(width)
         if not self.show_alternatives:
-            return 1
-        return 2 if width >= len(self._ALT_SEP.join(self._alt(n, 0.0, 0.0) for n in ("lsq", "hough"))) else 3
+            return rows
+        return rows + (1 if width >= len(self._ALT_SEP.join(self._alt(n, 0.0, 0.0) for n in ("lsq", "hough")))
+                       else 2)
 
     _ALT_SEP = " |"
 
@@ -265,7 +343,6 @@ class SonarFan(Widget):
         # desired wall line
         put(*wall_line_points(*self.wall_d, geo), DESIRED)
         fix = f.fix if f is not None else None
-        legend = []
         if fix is not None:
             alts = fix.get("alternatives") or {}
             if self.show_alternatives:
@@ -273,19 +350,43 @@ class SonarFan(Widget):
                     v = alts.get(name)
                     if v and v[0] is not None and v[1] is not None:
                         put(*wall_line_points(v[0], v[1], geo), colour)
-            if fix.get("x") is not None and fix.get("psi") is not None:
-                put(*wall_line_points(fix["x"], fix["psi"], geo), FIT if fix.get("accepted") else OUTLIER)
         if f is not None and len(f.points):
             X, Y = f.points[:, 0], f.points[:, 1]
             put(X[~f.inliers], Y[~f.inliers], OUTLIER)
             put(X[f.inliers], Y[f.inliers], INLIER)
-        self.legend = self._legend_text(fix, geo.width)
+        if fix is not None:  # over the returns, dashed: the returns show between the dashes
+            self._draw_wall(fix, geo, lambda X, Y, c: put(*dashes(X, Y, geo), c), put)
+        self._legend_items = self._legend_text(fix, geo.width, styled=True)
+        self.legend = ["".join(t for t, _ in row) for row in self._legend_items]
         self._strips = self._to_strips(pix, labels, geo)
 
-    def _legend_text(self, fix: dict | None, width: int | None = None) -> list[str]:
-        """The legend rows: frame, the accepted (or rejected) fit; with the overlay, LSQ and
-        Hough. A row too long for ``width`` drops the frame number, then the padding, and
-        only then is cut."""
+    @staticmethod
+    def _draw_wall(fix: dict, geo: FanGeometry, dashed, put) -> None:
+        """The fix's wall line over its visible extent and the further lines on the sonar's side
+        of the wall (``dashed``), a tick across each end seen and a diamond at the second
+        line's corner point (``put``)."""
+        x, psi = fix.get("x"), fix.get("psi")
+        if not _finite(x, psi):
+            return
+        extent = tuple(fix.get("extent") or (None, None))
+        for line in fix.get("others") or []:
+            dashed(*near_side_points(line, x, psi, geo), OTHER)
+        dashed(*wall_line_points(x, psi, geo, extent), FIT if fix.get("accepted") else OUTLIER)
+        n = (math.cos(psi), -math.sin(psi))  # the wall's normal: an end's tick runs across the wall
+        for s_end, seen in zip(extent, fix.get("end_seen") or ()):
+            if seen and _finite(s_end):
+                put(*tick_points(*wall_point(x, psi, s_end), *n, geo), MARK)
+        second = (fix.get("others") or [None])[0]
+        corner = (second or {}).get("corner") or (None, None)
+        if _finite(*corner):
+            put(*diamond_points(corner[0], corner[1], geo), MARK)
+
+    def _legend_text(self, fix: dict | None, width: int | None = None, styled: bool = False) -> list:
+        """The legend rows: frame, the accepted (or rejected) fit; the wall's visible extent, the
+        ends seen and the second line with its corner; with the overlay, LSQ and Hough. A row
+        too long for ``width`` drops the frame number, then the padding, then words, and only
+        then is cut. ``styled``: each row as (text, Style) pieces (the swatches coloured as on
+        the fan), else as strings."""
         width = width or self.size.width or 88
         rows = self._legend_rows(width)
         if self.frame is None:
@@ -300,17 +401,99 @@ class SonarFan(Widget):
                      else f" {method} no line")
             main = [f" frame {self.frame.frame_id}  {method} {self._xp(x, p)}{status}",
                     f" {method} {self._xp(x, p)}{status}", short + status.replace("  ", " ", 1)]
-        out = [next((m for m in main if len(m) <= width), main[-1])]
-        if rows > 1:
+        out = [[(next((m for m in main if len(m) <= width), main[-1]), LABEL_STYLE)]]
+        out += self._extent_rows(fix, width)
+        if rows > 2 + self._extent_split(width):
             alts = (fix or {}).get("alternatives") or {}
             items = [self._alt(n, *((alts.get(n) or [None, None])[:2])) for n in ("lsq", "hough")]
-            out += [self._ALT_SEP.join(items)] if rows == 2 else items
-        return out
+            out += [[(r, LABEL_STYLE)] for r in ([self._ALT_SEP.join(items)] if rows == 3 + self._extent_split(width)
+                                                 else items)]
+        for row in out:  # the last resort: cut to the width
+            while sum(len(t) for t, _ in row) > width:
+                t, st = row.pop()
+                room = width - sum(len(u) for u, _ in row)
+                if room > 0:
+                    row.append((t[:room], st))
+        return out if styled else ["".join(t for t, _ in row) for row in out]
+
+    #: fans this wide or wider (and narrower than EXTENT_SPLIT[1]) say the extent and the
+    #: second line on two legend rows, so that their words fit
+    EXTENT_SPLIT = (40, 70)
+
+    @classmethod
+    def _extent_split(cls, width: int) -> bool:
+        return cls.EXTENT_SPLIT[0] <= width < cls.EXTENT_SPLIT[1]
+
+    @classmethod
+    def _extent_rows(cls, fix: dict | None, width: int) -> list[list]:
+        """The legend rows on the wall's extent and the second line, each as (text, Style)
+        pieces: the wall's visible extent (m along the wall), each end seen, the second line
+        (distance, angle to the wall) and its corner (m along the wall), the longest wording
+        that fits ``width``; one row, or two for a middling width (:attr:`EXTENT_SPLIT`)."""
+        fix = fix or {}
+        lo, hi = (list(fix.get("extent") or []) + [None, None])[:2]
+        split = cls._extent_split(width)
+        if not _finite(fix.get("x"), fix.get("psi"), lo, hi):
+            return [[(" wall: no extent", LABEL_STYLE)]] + ([[]] if split else [])
+        wall = FIT if fix.get("accepted") else OUTLIER
+        ends = [s for s, seen in zip((lo, hi), fix.get("end_seen") or ()) if seen]
+        second = (fix.get("others") or [None])[0]
+        if second is not None and not _finite(second.get("x"), second.get("angle_deg")):
+            second = None
+        cs = (second or {}).get("corner_s")
+        ev = " ".join(f"{e:+.1f}" for e in ends)
+        # (wall, ends seen, no end seen, second line, corner, no second line), longest first
+        words = (
+            (f"wall {lo:+.1f}..{hi:+.1f} m", f"end{'s' * (len(ends) > 1)} seen {ev} m",
+             "no end seen", "2nd line {x:.2f} m at {a:+.0f}\u00b0", "corner {c:+.1f} m", "no 2nd line"),
+            (f"wall {lo:+.1f}..{hi:+.1f} m", f"end {ev}", "no end", "2nd {x:.2f} m {a:+.0f}\u00b0",
+             "corner {c:+.1f}", "no 2nd"),
+            (f"{lo:+.1f}..{hi:+.1f}", ev, "", "{a:+.0f}\u00b0", "{c:+.1f}", ""),
+        )
+
+        def items(w, sep):
+            """[(swatch colour | None, text)] for one wording, ``sep`` between them."""
+            w_wall, w_end, w_no_end, w_2nd, w_corner, w_none = w
+            gap = " " * bool(sep)
+            out = [[(" ", None), (LINE_MARK, wall), (" " + w_wall, None)]]
+            out.append([(sep or " ", None), (END_MARK, MARK), (gap + w_end, None)] if ends else
+                       [(sep or " ", None), (w_no_end, None)] if w_no_end else [])
+            if second is not None:
+                out.append([(sep or " ", None) if not split else (" ", None), (LINE_MARK, OTHER),
+                            (gap + w_2nd.format(x=second["x"], a=second["angle_deg"]), None)])
+                out.append([(sep or " ", None), (CORNER_MARK, MARK), (gap + w_corner.format(c=cs), None)]
+                           if _finite(cs) else [])
+            else:
+                out.append([(" " if split else sep or " ", None), (w_none, None)] if w_none else [])
+            return [i for i in out if i]
+
+        def rows_of(its):
+            cut = 2 if split and len(its) > 2 else len(its)
+            if split and second is None and len(its) == 3:
+                cut = 2
+            groups = [its[:cut], its[cut:]] if split else [its]
+            return [[(t, SWATCH[c] if c is not None else LABEL_STYLE) for it in g for t, c in it]
+                    for g in groups]
+
+        def fits(rows):
+            return all(sum(len(t) for t, _ in r) <= width for r in rows)
+
+        tries = [(words[0], "  "), (words[1], "  "), (words[1], " "), (words[2], "  "), (words[2], " ")]
+        for w, sep in tries:
+            rows = rows_of(items(w, sep))
+            if fits(rows):
+                return rows
+        its = items(words[2], " ")  # still too long: items go from the end (the corner first)
+        while len(its) > 1 and not fits(rows_of(its)):
+            its.pop()
+        return rows_of(its)
 
     def _to_strips(self, pix: np.ndarray, labels: dict, geo: FanGeometry) -> list[Strip]:
         """One Strip per cell row: runs of equal (top, bottom) colour become one Segment."""
         w = geo.width
-        strips = [Strip([Segment(line[:w].ljust(w), LABEL_STYLE)], w) for line in self.legend]
+        strips = [Strip([Segment(t, st) for t, st in row]
+                        + [Segment(" " * (w - sum(len(t) for t, _ in row)), LABEL_STYLE)], w)
+                  for row in self._legend_items]
         by_row: dict[int, dict[int, str]] = {}
         for (cy, cx), ch in labels.items():
             by_row.setdefault(cy, {})[cx] = ch
