@@ -94,12 +94,27 @@ def hardware_parts(link_file: str) -> CoreParts:
 
 def make_engine(parts: CoreParts, defaults_file: Path | None, recorder: Any = None) -> Any:
     """The engine for ``parts``, with the defaults file applied if it exists; ``recorder``
-    (a :class:`core.recorder.Recorder`) gets everything the engine sees and does."""
+    (a :class:`core.recorder.Recorder`, or an MCAP :class:`core.recording.writer.McapRecorder`,
+    which also taps the link for every input) gets everything the engine sees and does."""
     from core.engine import Engine
     cfg = parts.config
     if defaults_file is not None and defaults_file.is_file():
         cfg = apply_defaults(cfg, load_defaults(defaults_file), f"defaults file {defaults_file}")
-    return Engine(parts.link, cfg, truth=parts.truth, recorder=recorder)
+    link = recorder.tap(parts.link) if hasattr(recorder, "tap") else parts.link
+    return Engine(link, cfg, truth=parts.truth, recorder=recorder)
+
+
+def _record_source(args: Any, is_sim: bool) -> dict:
+    """What a recording names as its source: the scenario or link file, with its text."""
+    src = {"scenario": (args.scenario or "paper-calm") if is_sim else None, "link": args.link,
+           "seed": args.seed, "speed": args.speed}
+    path = args.link or (args.scenario if is_sim and args.scenario and Path(args.scenario).is_file() else None)
+    if path:
+        try:
+            src["text"] = Path(path).read_text(encoding="utf-8")
+        except (OSError, UnicodeDecodeError) as exc:
+            src["text_error"] = str(exc)
+    return src
 
 
 # --------------------------------------------------------------------------- serving
@@ -362,8 +377,9 @@ def _parser() -> argparse.ArgumentParser:
                    help="run the control loop SCHED_FIFO at priority N where permitted (falls back "
                         "to nice -10, then normal); 0 = normal scheduling (default 20)")
     p.add_argument("--record", metavar="PATH",
-                   help="write everything the engine sees and does as JSON lines (core/recorder.py; "
-                        "`sonarservo export PATH OUT.mcap` opens it in Foxglove)")
+                   help="record the trial: PATH.mcap = the MCAP trial recording (every input, "
+                        "output and command; docs/RECORDINGS.md), any other name = JSON lines "
+                        "(a debugging dump, core/recorder.py)")
     p.add_argument("--parent-pid", type=int, metavar="PID",
                    help="stop when process PID (the console that started this core) exits; "
                         "checked from the start (embedded cores)")
@@ -409,9 +425,9 @@ def main(argv: list[str] | None = None, sim_factory: SimFactory | None = None) -
     dfile = defaults_path(args.defaults)
     rec = None
     if args.record:
-        from core.recorder import Recorder
+        from core.recording import open_recorder
         try:
-            rec = Recorder(args.record)
+            rec = open_recorder(args.record)
         except ValueError as e:
             return fail(str(e))
     try:
@@ -422,6 +438,8 @@ def main(argv: list[str] | None = None, sim_factory: SimFactory | None = None) -
         if rec is not None:
             rec.close()
         return fail(str(e))
+    if hasattr(rec, "attach"):
+        rec.attach(engine, _record_source(args, is_sim))
     if rec is not None:
         rec.write("header", engine.t, {
             "source": "sonarservo core", "scenario": (args.scenario or "paper-calm") if is_sim else None,

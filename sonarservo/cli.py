@@ -19,7 +19,9 @@ SUBCOMMANDS = {
     "core": ("sonarservo.cli", "core_main", "run a core with no console, listening for consoles"),
     "vehicle": ("sim.virtual", "main", "run a virtual vehicle that speaks the real device protocols"),
     "decode": ("core.protocols.decode", "main", "decode a device recording to JSON lines"),
-    "export": ("core.export", "main", "write a recording (run --record) as MCAP for Foxglove"),
+    "export": ("core.export", "main", "write a JSON-lines dump (--record X.jsonl) as MCAP for Foxglove"),
+    "replay": ("core.recording.replay", "main", "re-run detection, fusion and control open loop on an MCAP recording"),
+    "import": ("core.recording.oculus_import", "main", "wrap device data as a recording: import oculus FILE... OUT.mcap"),
 }
 
 

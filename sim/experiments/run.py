@@ -25,7 +25,9 @@ contact is ``failed`` (``failure`` says why) and ``sonarservo run`` exits with s
 A scenario's ``[[faults]]`` (:mod:`sim.faults`) are applied on the simulation clock; the
 injector's counters are in ``faults``.
 
-``--record`` writes the :mod:`core.recorder` log (each fix with its first-return points);
+``--record X.mcap`` writes the MCAP trial recording (:mod:`core.recording`: every input as
+received, every output and command; ``sonarservo replay`` re-runs it), any other name the
+:mod:`core.recorder` JSON-lines dump (each fix with its first-return points);
 ``--mcap`` exports that recording for Foxglove at the end of the run (:mod:`core.export`).
 """
 from __future__ import annotations
@@ -47,7 +49,8 @@ from core.clock import run_lockstep
 from core.defaults import apply_defaults, defaults_path, load_defaults
 from core.engine import Engine
 from core.fossen import wrap
-from core.recorder import Recorder, jsonable
+from core.recorder import jsonable
+from core.recording import open_recorder
 from core.validate import bounded, writable_file
 from core.fossen import SONAR_LEVER_ARM, J1
 from sim.scenario import ScenarioError, build, load_scenario
@@ -81,9 +84,33 @@ class _RunRecorder:
         for rec in self.recorders:
             rec.write(kind, t, payload)
 
+    def tap(self, link: Any) -> Any:
+        """The link as the MCAP recorders tap it (their inputs: core.recording.writer)."""
+        for rec in self.recorders:
+            if hasattr(rec, "tap"):
+                link = rec.tap(link)
+        return link
+
+    def attach(self, engine: Any, source: dict) -> None:
+        for rec in self.recorders:
+            if hasattr(rec, "attach"):
+                rec.attach(engine, source)
+
     def close(self) -> None:
         for rec in self.recorders:
             rec.close()
+
+
+def _scenario_source(sc: Any, seed: int) -> dict:
+    """A recording's source: the scenario's name, file and TOML text, and the seed."""
+    from sim.scenario import BUILTINS
+    text = BUILTINS.get(sc.name) if str(sc.source).startswith("built-in") else None
+    if text is None:
+        try:
+            text = Path(sc.source).read_text(encoding="utf-8")
+        except (OSError, UnicodeDecodeError):
+            text = None
+    return {"scenario": sc.name, "file": sc.source, "text": text, "seed": seed}
 
 
 def run_scenario(scenario: Any, seed: int | None = None, duration: float | None = None,
@@ -106,7 +133,7 @@ def run_scenario(scenario: Any, seed: int | None = None, duration: float | None 
     if mcap is None:
         return _run(scenario, seed, duration, record, keep_series, defaults_file, None)
     from core.export import export_recording
-    if record is not None and record != "-":
+    if record is not None and record != "-" and not str(record).lower().endswith(".mcap"):
         out = _run(scenario, seed, duration, record, keep_series, defaults_file, None)
         export_recording(record, mcap)
         return out
@@ -149,9 +176,10 @@ def _run(scenario: Any, seed: int | None, duration: float | None, record: str | 
         x, psi, z, _ = true_wall_state(simulator.eta, simulator.nu, wall_of(simulator.eta))
         return {"x": x, "psi_deg": math.degrees(psi), "z": z}
 
-    rec = _RunRecorder([Recorder(p) for p in (record, extra_record) if p]) if record or extra_record else None
-    engine = Engine(link, cfg, truth=truth, recorder=rec)
+    rec = _RunRecorder([open_recorder(p) for p in (record, extra_record) if p]) if record or extra_record else None
+    engine = Engine(rec.tap(link) if rec is not None else link, cfg, truth=truth, recorder=rec)
     if rec is not None:
+        rec.attach(engine, _scenario_source(sc, seed))
         rec.write("header", 0.0, {"scenario": sc.name, "source": sc.source, "seed": seed,
                                   "duration_s": dur, "settle_s": settle})
     ack = engine.command({"op": "arm"})
@@ -391,7 +419,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--duration", type=float, default=None, help="simulated seconds (default: the scenario's)")
     ap.add_argument("--json", metavar="PATH|-", default=None, help="write the metrics as JSON ('-' = stdout)")
     ap.add_argument("--csv", metavar="PATH", default=None, help="write the time series as CSV")
-    ap.add_argument("--record", metavar="PATH", default=None, help="record everything to a JSON-lines log")
+    ap.add_argument("--record", metavar="PATH", default=None, help="record the run: PATH.mcap = the MCAP trial recording "
+                    "(replayable, docs/RECORDINGS.md), any other name = a JSON-lines dump")
     ap.add_argument("--mcap", metavar="PATH", default=None,
                     help="write the recording as MCAP for Foxglove at the end (as sonarservo export)")
     ap.add_argument("--defaults", metavar="FILE", default=None,

@@ -1,0 +1,130 @@
+"""Samples and the engine's configuration to JSON and back, exactly.
+
+Floats go out as Python's shortest repr (``json``), which reads back to the same bits; NaN
+and inf go out as null and a null in a float field reads back as NaN (inf is never a
+valid sample value). The sonar image goes out as a ``foxglove.RawImage`` (mono8, base64).
+"""
+from __future__ import annotations
+
+import base64
+import math
+from dataclasses import fields, is_dataclass
+from typing import Any
+
+import numpy as np
+
+from core import messages as M
+from core.recorder import jsonable
+
+SAMPLE_TYPES = {c.__name__: c for c in (M.DvlSample, M.GyroSample, M.AttitudeSample, M.DepthSample,
+                                        M.SonarFrame, M.AutopilotState, M.AutopilotText)}
+_FLOATS = {name: {f.name for f in fields(c) if f.type in ("float", float)}
+           for name, c in SAMPLE_TYPES.items()}
+
+
+def _num(v: Any) -> float | None:
+    v = float(v)
+    return v if math.isfinite(v) else None
+
+
+def sample_to_json(s: Any) -> dict:
+    """A sample (not a frame) as a JSON object of its fields."""
+    name = type(s).__name__
+    floats = _FLOATS[name]
+    return {f.name: (_num(getattr(s, f.name)) if f.name in floats else getattr(s, f.name))
+            for f in fields(s)}
+
+
+def frame_to_json(fr: M.SonarFrame) -> dict:
+    """A frame's axes (the image goes separately: :func:`image_message`)."""
+    truth = None if fr.truth is None else {"x": _num(fr.truth.x), "psi": _num(fr.truth.psi)}
+    return {"t": _num(fr.t), "bearings": [_num(b) for b in np.asarray(fr.bearings, float).tolist()],
+            "range_start": _num(fr.range_start), "bin_m": _num(fr.bin_m), "source": fr.source,
+            "truth": truth, "n_bins": fr.n_bins, "n_beams": fr.n_beams}
+
+
+def stamp(ns: int) -> dict:
+    return {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}
+
+
+def image_message(fr: M.SonarFrame, ns: int) -> dict:
+    """``foxglove.RawImage`` of a frame's 8-bit image (rows = range bins, columns = beams)."""
+    img = np.ascontiguousarray(fr.image, dtype=np.uint8)
+    h, w = img.shape
+    return {"timestamp": stamp(ns), "frame_id": "sonar_image", "width": int(w), "height": int(h),
+            "encoding": "mono8", "step": int(w), "data": base64.b64encode(img.data).decode("ascii")}
+
+
+def _f(v: Any) -> float:
+    return math.nan if v is None else float(v)
+
+
+def sample_from_json(name: str, d: dict) -> Any:
+    """The sample of class ``name`` from :func:`sample_to_json` output."""
+    cls = SAMPLE_TYPES[name]
+    floats = _FLOATS[name]
+    return cls(**{k: (_f(v) if k in floats else v) for k, v in d.items() if k in cls.__dataclass_fields__})
+
+
+def frame_from_json(d: dict, image: dict) -> M.SonarFrame:
+    """The frame from its axes and its ``foxglove.RawImage``."""
+    if image.get("encoding") != "mono8":
+        raise ValueError(f"sonar image encoding {image.get('encoding')!r}: expected mono8")
+    h, w = int(image["height"]), int(image["width"])
+    if (h, w) != (d["n_bins"], d["n_beams"]):
+        raise ValueError(f"sonar image {h} x {w} does not match the frame's {d['n_bins']} x {d['n_beams']}")
+    data = np.frombuffer(base64.b64decode(image["data"]), dtype=np.uint8)
+    img = data.reshape(h, int(image["step"]))[:, :w]
+    truth = None if d.get("truth") is None else M.WallTruth(_f(d["truth"]["x"]), _f(d["truth"]["psi"]))
+    return M.SonarFrame(t=_f(d["t"]), image=img, bearings=np.array([_f(b) for b in d["bearings"]]),
+                        range_start=_f(d["range_start"]), bin_m=_f(d["bin_m"]), truth=truth,
+                        source=d.get("source", "sim"))
+
+
+# ---------------------------------------------------------------------------- configuration
+def _plain(obj: Any) -> Any:
+    if is_dataclass(obj) and not isinstance(obj, type):
+        return {f.name: _plain(getattr(obj, f.name)) for f in fields(obj)}
+    return jsonable(obj)
+
+
+def config_to_json(cfg: Any) -> dict:
+    """An :class:`core.engine.EngineConfig` as JSON: every field as it is (psi_d in rad), the
+    nominal model as its parameters (None = the reference figures)."""
+    out = {}
+    for f in fields(cfg):
+        v = getattr(cfg, f.name)
+        if f.name == "model":
+            out["model"] = None if v is None else jsonable(v.params)
+        else:
+            out[f.name] = _plain(v)
+    return out
+
+
+def config_from_json(d: dict) -> Any:
+    """The :class:`core.engine.EngineConfig` of :func:`config_to_json` output (validated)."""
+    from core.control import Gains, NominalModel, Setpoint
+    from core.detect import DetectorConfig
+    from core.engine import EngineConfig
+    kw = dict(d)
+    kw["setpoint"] = Setpoint(**kw["setpoint"])
+    kw["gains"] = Gains(**kw["gains"])
+    det = {k: (tuple(v) if isinstance(v, list) else v) for k, v in kw["detector"].items()}
+    kw["detector"] = DetectorConfig(**det)
+    kw["model"] = None if kw.get("model") is None else NominalModel.from_params(kw["model"])
+    kw["lever_arm"] = tuple(float(a) for a in kw["lever_arm"])
+    known = set(EngineConfig.__dataclass_fields__)
+    return EngineConfig(**{k: v for k, v in kw.items() if k in known})
+
+
+def health_to_json(health: dict) -> dict:
+    return {name: {"rate_hz": _num(h.rate_hz), "age_s": _num(h.age_s),
+                   "decode_errors": int(h.decode_errors), "stale": bool(h.stale),
+                   "connected": bool(h.connected), "detail": str(h.detail)}
+            for name, h in health.items()}
+
+
+def health_from_json(d: dict) -> dict:
+    return {name: M.LinkHealth(name, _f(h["rate_hz"]), math.inf if h["age_s"] is None else float(h["age_s"]),
+                               h["decode_errors"], h["stale"], h["connected"], h["detail"])
+            for name, h in d.items()}

@@ -1,0 +1,412 @@
+"""``sonarservo replay``: detection, fusion and control re-run open loop on a recording.
+
+    sonarservo replay REC.mcap [--set KEY=VALUE ...] [--json PATH|-] [--csv PATH] [--plot PATH.png]
+
+A fresh :class:`core.engine.Engine`, built from the recorded configuration, is driven by a
+:class:`ReplayLink` that hands it, tick by tick, the link time, armed state, samples and
+frames the recorded engine polled (``/sonarservo/in/*``), the link health as it changed,
+and the operator's commands between the same ticks (``/sonarservo/journal/command``; the
+commands the engine gave itself during a tick, a step test's return, are its own again).
+Open loop: the thrust goes nowhere, the vehicle does what it did.
+
+``--set`` changes setpoints, gains or detector settings from the start (validated as the
+console's commands are); a recorded command that sets the same key leaves it as set here.
+The report compares recorded with replayed: per quantity (estimate x, psi, z, ydot; tau X,
+Y, Z, N; fix x, psi) the max and RMS difference, the ticks whose mode differs, and the fixes
+accepted and rejected before and after.
+
+With no ``--set`` the replay reproduces the recorded fixes, estimates and tau bit for bit:
+the engine is deterministic given its inputs (the detector's RANSAC is seeded, fusion and
+control are plain arithmetic). What is not reproduced exactly: ``compute_ms`` (wall time),
+the alert texts that quote a link's age (the health is recorded when a flag changes, not
+at every look), and anything on a frame the recorder dropped (the report says how many).
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from core.recorder import jsonable
+from core.recording import codec
+from core.recording import schemas as S
+from core.recording.reader import Message, RecordingReadError, read_recording
+
+QUANTITIES = ("x", "psi", "z", "ydot", "tau_X", "tau_Y", "tau_Z", "tau_N", "fix_x", "fix_psi")
+
+
+class ReplayError(ValueError):
+    """A recording that cannot be replayed (named: no configuration, frames missing...)."""
+
+
+@dataclass
+class _Tick:
+    t: float
+    armed: bool
+    samples: list = field(default_factory=list)
+    before: list = field(default_factory=list)   # health applied before the tick
+    after: list = field(default_factory=list)    # health and commands after it
+    frames_dropped: int = 0
+    frames_skipped: int = 0
+
+
+@dataclass
+class Inputs:
+    """A recording's inputs, cut into ticks, and its recorded outputs."""
+
+    config: dict
+    t0: float
+    ticks: list[_Tick]
+    first: list          # commands and health before the first tick
+    ticks_rec: list[dict]
+    fixes_rec: list[dict]
+    cut: str | None
+
+
+def load_inputs(path: str | Path) -> Inputs:
+    """Read ``path`` and cut it into ticks (module docstring)."""
+    try:
+        rec = read_recording(path)
+    except RecordingReadError as exc:
+        raise ReplayError(str(exc)) from None
+    config = None
+    ticks: list[_Tick] = []
+    first: list = []
+    ticks_rec, fixes_rec = [], []
+    cur: _Tick | None = None
+    want = 0            # samples still to come for the current poll
+    in_tick = False     # between a poll and its tick record
+    image: dict | None = None
+    for m in rec.messages:
+        topic, d = m.topic, m.data
+        if topic == S.CONFIG_TOPIC:
+            if config is None and d.get("reason") == "start":
+                config = d
+            continue
+        if topic == S.POLL_TOPIC:
+            cur = _Tick(float(d["t"]), bool(d["armed"]), frames_dropped=int(d.get("frames_dropped", 0)),
+                        frames_skipped=int(d.get("frames_skipped", 0)))
+            ticks.append(cur)
+            want, in_tick = int(d["n"]), True
+            continue
+        if topic == S.IMAGE_TOPIC:
+            image = d
+            continue
+        if want and topic.startswith(S.INPUT + "/") and topic not in (S.HEALTH_TOPIC,):
+            name = {v: k for k, v in S.SAMPLE_TOPICS.items()}[topic.rsplit("/", 1)[1]]
+            if name == "SonarFrame":
+                if image is None:
+                    raise ReplayError(f"{path}: sonar frame at {d['t']} s without its image")
+                cur.samples.append(codec.frame_from_json(d, image))
+                image = None
+            else:
+                cur.samples.append(codec.sample_from_json(name, d))
+            want -= 1
+            continue
+        if topic == f"{S.PREFIX}/tick":
+            ticks_rec.append(d)
+            in_tick = False
+            continue
+        if topic == f"{S.PREFIX}/fix":
+            fixes_rec.append(d)
+            continue
+        event = None
+        if topic == S.HEALTH_TOPIC:
+            event = ("health", codec.health_from_json(d))
+        elif topic == f"{S.JOURNAL}/command":
+            event = None if in_tick else ("command", d.get("command"))
+        if event is None:
+            continue
+        if cur is None:
+            first.append(event)
+        else:
+            (cur.before if in_tick else cur.after).append(event)
+    if config is None:
+        raise ReplayError(f"{path}: no configuration record (/sonarservo/config): not a "
+                          f"recording of a core, or cut before its start")
+    if len(ticks_rec) < len(ticks):   # the last poll of a cut file has no tick record
+        ticks = ticks[:len(ticks_rec)]
+    return Inputs(config, float(config.get("t", 0.0)), ticks, first, ticks_rec, fixes_rec, rec.cut)
+
+
+class ReplayLink:
+    """The recorded link, tick by tick (:mod:`core.link` interface); thrust goes nowhere."""
+
+    def __init__(self, t0: float, armed: bool = False) -> None:
+        self.t, self.armed = t0, armed
+        self.samples: list = []
+        self._health: dict = {}
+
+    def now(self) -> float:
+        return self.t
+
+    def poll(self) -> list:
+        out, self.samples = self.samples, []
+        return out
+
+    def health(self) -> dict:
+        return self._health
+
+    def arm(self) -> None:
+        self.armed = True
+
+    def disarm(self) -> None:
+        self.armed = False
+
+    def send_tau(self, tau: Any) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
+class _Collect:
+    def __init__(self) -> None:
+        self.ticks: list[dict] = []
+        self.fixes: list[dict] = []
+        self.modes: list[dict] = []
+
+    def write(self, kind: str, t: float, payload: dict | None = None) -> None:
+        # the engine's tick and fix payloads hold Python floats (NaN already None): what the
+        # recorder's JSON reads back as; only the compared fields are kept
+        if kind == "tick":
+            self.ticks.append({"t": t, "mode": payload["mode"], "estimate": payload["estimate"],
+                               "tau": payload["tau"]})
+        elif kind == "fix":
+            self.fixes.append({k: payload.get(k) for k in ("x", "psi", "accepted", "reason", "inliers")}
+                              | {"t": t})
+        elif kind == "mode":
+            self.modes.append({"t": t, **payload})
+
+
+def parse_sets(items: list[str]) -> dict:
+    """``KEY=VALUE`` strings as a dict (numbers as float, true/false as bool)."""
+    out = {}
+    for it in items:
+        key, sep, val = it.partition("=")
+        if not sep or not key.strip():
+            raise ReplayError(f"--set {it!r}: expected KEY=VALUE")
+        v: Any = val.strip()
+        if v.lower() in ("true", "false"):
+            v = v.lower() == "true"
+        else:
+            try:
+                v = float(v)
+            except ValueError:
+                pass
+        out[key.strip()] = v
+    return out
+
+
+def replay(inputs: Inputs, overrides: dict | None = None) -> dict:
+    """Run the engine on ``inputs`` with ``overrides``; the report (module docstring)."""
+    from core.engine import Engine
+    overrides = dict(overrides or {})
+    cfg = codec.config_from_json(inputs.config["engine"])
+    link = ReplayLink(inputs.t0, bool(inputs.ticks[0].armed) if inputs.ticks else False)
+    col = _Collect()
+    eng = Engine(link, cfg, recorder=col)
+    # the parameters in force at the start (a defaults file was applied before the config was taken)
+    if overrides:
+        ack = eng.command({"op": "set", "values": overrides})
+        if not ack.get("ok"):
+            raise ReplayError(f"--set: {ack.get('error')}")
+    tmp = tempfile.TemporaryDirectory(prefix="sonarservo-replay-")
+
+    def apply(events: list) -> None:
+        for kind, v in events:
+            if kind == "health":
+                link._health = v
+                continue
+            cmd = v
+            if isinstance(cmd, dict) and cmd.get("op") == "set" and overrides:
+                cmd = dict(cmd)
+                if "values" in cmd:
+                    cmd["values"] = {k: x for k, x in cmd["values"].items() if k not in overrides}
+                    if not cmd["values"]:
+                        continue
+                elif cmd.get("key") in overrides:
+                    continue
+            if isinstance(cmd, dict) and cmd.get("op") == "save_defaults":
+                cmd = {**cmd, "path": str(Path(tmp.name) / "defaults.toml")}
+            eng.command(cmd)
+
+    w0 = time.perf_counter()
+    apply(inputs.first)
+    dropped = skipped = 0
+    for tk in inputs.ticks:
+        apply(tk.before)
+        link.t, link.armed, link.samples = tk.t, tk.armed, list(tk.samples)
+        dropped += tk.frames_dropped
+        skipped += tk.frames_skipped
+        eng.tick()
+        apply(tk.after)
+    wall = time.perf_counter() - w0
+    tmp.cleanup()
+    span = inputs.ticks[-1].t - inputs.ticks[0].t if len(inputs.ticks) > 1 else 0.0
+    rep = compare(inputs.ticks_rec[:len(col.ticks)], col.ticks, inputs.fixes_rec, col.fixes)
+    rep.update({"set": overrides, "ticks": len(col.ticks), "recorded_s": span, "replay_wall_s": wall,
+                "x_real_time": span / wall if wall > 0 else None, "frames_dropped": dropped,
+                "frames_skipped": skipped, "cut": inputs.cut})
+    rep["series"] = {"recorded": inputs.ticks_rec[:len(col.ticks)], "replayed": col.ticks,
+                     "fixes_recorded": inputs.fixes_rec, "fixes_replayed": col.fixes}
+    return rep
+
+
+def _tick_values(t: dict) -> dict:
+    est = t.get("estimate") or {}
+    tau = t.get("tau") or [None] * 4
+    return {"x": est.get("x"), "psi": est.get("psi"), "z": est.get("z"), "ydot": est.get("ydot"),
+            "tau_X": tau[0], "tau_Y": tau[1], "tau_Z": tau[2], "tau_N": tau[3]}
+
+
+def _stats(pairs: list[tuple[Any, Any]]) -> dict:
+    d, mismatched, equal = [], 0, 0
+    for a, b in pairs:
+        if a is None or b is None:
+            mismatched += (a is None) != (b is None)
+            equal += a is None and b is None
+            continue
+        d.append(float(b) - float(a))
+        equal += a == b
+    arr = np.abs(np.asarray(d, float))
+    return {"max": float(arr.max()) if arr.size else 0.0,
+            "rms": float(np.sqrt(np.mean(arr ** 2))) if arr.size else 0.0,
+            "compared": len(pairs), "identical": int(equal), "one_missing": mismatched}
+
+
+def _fix_counts(fixes: list[dict]) -> dict:
+    acc = sum(1 for f in fixes if f.get("accepted"))
+    return {"total": len(fixes), "accepted": acc, "rejected": len(fixes) - acc}
+
+
+def compare(rec_ticks: list[dict], rep_ticks: list[dict], rec_fixes: list[dict], rep_fixes: list[dict]) -> dict:
+    """Recorded against replayed: per-quantity max/RMS differences, mode and fix changes."""
+    diffs = {}
+    rv = [_tick_values(t) for t in rec_ticks]
+    pv = [_tick_values(t) for t in rep_ticks]
+    for q in QUANTITIES[:8]:
+        diffs[q] = _stats([(a[q], b[q]) for a, b in zip(rv, pv)])
+    by_t = {f["t"]: f for f in rep_fixes}
+    pairs = [(f, by_t.get(f["t"])) for f in rec_fixes]
+    diffs["fix_x"] = _stats([(a.get("x"), b.get("x")) for a, b in pairs if b is not None])
+    diffs["fix_psi"] = _stats([(a.get("psi"), b.get("psi")) for a, b in pairs if b is not None])
+    changed = sum(1 for a, b in pairs if b is None or (a.get("accepted"), a.get("x"), a.get("psi"), a.get("reason"))
+                  != (b.get("accepted"), b.get("x"), b.get("psi"), b.get("reason")))
+    modes = sum(1 for a, b in zip(rec_ticks, rep_ticks) if a.get("mode") != b.get("mode"))
+    exact = (changed == 0 and modes == 0 and len(rec_fixes) == len(rep_fixes)
+             and all(s["identical"] == s["compared"] for s in diffs.values()))
+    return {"exact": exact, "differences": diffs, "ticks_mode_differs": modes,
+            "fixes": {"recorded": _fix_counts(rec_fixes), "replayed": _fix_counts(rep_fixes),
+                      "changed": changed}}
+
+
+# ---------------------------------------------------------------------------- outputs
+def write_csv(path: str, rep: dict) -> None:
+    rec, rp = rep["series"]["recorded"], rep["series"]["replayed"]
+    cols = QUANTITIES[:8]
+    with open(path, "w", newline="", encoding="utf-8") as fh:
+        w = csv.writer(fh)
+        w.writerow(["t", "mode_recorded", "mode_replayed"] + [f"{q}_{s}" for q in cols for s in ("recorded", "replayed")])
+        for a, b in zip(rec, rp):
+            va, vb = _tick_values(a), _tick_values(b)
+            w.writerow([a["t"], a.get("mode"), b.get("mode")] + [x for q in cols for x in (va[q], vb[q])])
+
+
+def write_plot(path: str, rep: dict) -> None:
+    """PNG: estimate x, psi (deg), z, ydot and tau, recorded against replayed, and the fixes."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    rec, rp = rep["series"]["recorded"], rep["series"]["replayed"]
+    t = np.array([r["t"] for r in rec])
+    fig, axes = plt.subplots(5, 1, figsize=(10, 12), sharex=True)
+
+    def col(ticks, q, scale=1.0):
+        return np.array([np.nan if _tick_values(r)[q] is None else _tick_values(r)[q] * scale for r in ticks])
+    for ax, (q, label, scale) in zip(axes[:4], (("x", "x, m", 1.0), ("psi", "psi, deg", 180 / math.pi),
+                                                ("z", "z, m", 1.0), ("ydot", "ydot, m/s", 1.0))):
+        ax.plot(t, col(rec, q, scale), label="recorded", lw=1.5)
+        ax.plot(t[:len(rp)], col(rp, q, scale), "--", label="replayed", lw=1.0)
+        ax.set_ylabel(label)
+    for name, fixes, mk in (("recorded", rep["series"]["fixes_recorded"], "o"),
+                            ("replayed", rep["series"]["fixes_replayed"], "x")):
+        ok = [(f["t"], f["x"]) for f in fixes if f.get("accepted") and f.get("x") is not None]
+        if ok:
+            axes[0].plot(*zip(*ok), mk, ms=4, label=f"fixes {name}", alpha=0.7)
+    axes[0].legend(loc="best", fontsize=8)
+    for i, q in enumerate(("tau_X", "tau_Y", "tau_Z", "tau_N")):
+        axes[4].plot(t, col(rec, q), color=f"C{i}", lw=1.5, label=f"{q} recorded")
+        axes[4].plot(t[:len(rp)], col(rp, q), "--", color=f"C{i}", lw=1.0)
+    axes[4].set_ylabel("tau, N / N m")
+    axes[4].set_xlabel("t, s")
+    axes[4].legend(loc="best", fontsize=7, ncol=4)
+    fx = rep["fixes"]
+    fig.suptitle(f"replay {'(exact)' if rep['exact'] else ''} set {rep['set'] or '{}'}: fixes accepted "
+                 f"{fx['recorded']['accepted']} -> {fx['replayed']['accepted']}")
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def format_report(rep: dict) -> str:
+    fx = rep["fixes"]
+    lines = [f"replayed {rep['ticks']} ticks ({rep['recorded_s']:.1f} s) in {rep['replay_wall_s']:.2f} s "
+             f"({rep['x_real_time'] or 0:.0f}x real time){': exact' if rep['exact'] else ''}",
+             f"fixes accepted/rejected: recorded {fx['recorded']['accepted']}/{fx['recorded']['rejected']}, "
+             f"replayed {fx['replayed']['accepted']}/{fx['replayed']['rejected']}, changed {fx['changed']}",
+             f"ticks whose mode differs: {rep['ticks_mode_differs']}"]
+    for q, s in rep["differences"].items():
+        lines.append(f"  {q:<8} max {s['max']:.3g}  rms {s['rms']:.3g}  ({s['identical']}/{s['compared']} identical)")
+    if rep["frames_dropped"] or rep["frames_skipped"]:
+        lines.append(f"frames not in the recording: {rep['frames_dropped']} dropped, {rep['frames_skipped']} "
+                     f"skipped: the replay cannot be exact on them")
+    if rep["cut"]:
+        lines.append(f"recording: {rep['cut']}")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="sonarservo replay", description=__doc__.split("\n\n")[0])
+    ap.add_argument("recording", help="an MCAP recording (--record X.mcap)")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="a setpoint, gain or detector setting changed from the start (repeatable)")
+    ap.add_argument("--json", metavar="PATH|-", help="the report as JSON ('-' = stdout)")
+    ap.add_argument("--csv", metavar="PATH", help="recorded and replayed per tick as CSV")
+    ap.add_argument("--plot", metavar="PATH.png", help="recorded against replayed as a PNG")
+    args = ap.parse_args(argv)
+    try:
+        from core.validate import writable_file
+        for flag_, p in (("--json", args.json), ("--csv", args.csv), ("--plot", args.plot)):
+            if p is not None and p != "-":
+                writable_file(flag_, p)
+        rep = replay(load_inputs(args.recording), parse_sets(args.set))
+    except (ReplayError, ValueError) as exc:
+        print(f"sonarservo replay: {exc}", file=sys.stderr)
+        return 2
+    if args.csv:
+        write_csv(args.csv, rep)
+    if args.plot:
+        write_plot(args.plot, rep)
+    out = {k: v for k, v in rep.items() if k != "series"}
+    if args.json == "-":
+        print(json.dumps(jsonable(out), indent=1))
+    else:
+        print(format_report(rep))
+        if args.json:
+            with open(args.json, "w", encoding="utf-8") as fh:
+                json.dump(jsonable(out), fh, indent=1)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

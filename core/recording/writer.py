@@ -1,0 +1,334 @@
+"""The live MCAP recorder: the loop thread only queues, a writer thread encodes and writes.
+
+:class:`McapRecorder` takes the engine's records (``write(kind, t, payload)``, the
+:class:`core.recorder.Recorder` interface) and, through :meth:`McapRecorder.tap`, everything
+the engine polls from its link (each sample and frame as received, in order, and the link
+health when a flag changes). The loop thread puts references on a queue and returns; the
+writer thread turns them into JSON messages (:mod:`core.recording.schemas`) and writes them
+with the ``mcap`` package's writer.
+
+Never stalls the loop: the queue is bounded. At most ``max_pending_frames`` sonar frames wait
+to be written; a frame beyond that is dropped and counted (``frames_dropped``), and beyond
+``max_pending`` queued items any record is dropped and counted (``records_dropped``). The
+counts show in the link health as device ``recorder`` (``decode_errors`` = items dropped,
+``detail`` = file, size, drops): the console's link panel shows them.
+
+Crash-safe: the chunk in progress is closed and handed to the operating system at least every
+``flush_s`` (0.5 s) of wall time, so a core killed with SIGKILL leaves a file whose complete
+chunks the official reader reads (a stream read: the file has no summary or footer;
+:mod:`core.recording.reader`) with at most ``flush_s`` plus the queue's backlog lost.
+A clean :meth:`close` writes the summary and footer (an indexed, seekable file).
+"""
+from __future__ import annotations
+
+import json
+import os
+import platform
+import queue
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from core import messages as M
+from core.recorder import jsonable
+from core.recording import codec
+from core.recording import schemas as S
+
+FLUSH_S = 0.5
+MAX_PENDING_FRAMES = 8
+MAX_PENDING = 200_000
+_STOP = object()
+
+
+def software_version() -> dict:
+    """The software that wrote a recording."""
+    try:
+        from importlib.metadata import version
+        ss = version("sonarservo")
+    except Exception:  # noqa: BLE001 - not installed: a source tree
+        ss = "unknown"
+    return {"sonarservo": ss, "python": platform.python_version(), "numpy": np.__version__}
+
+
+class McapRecorder:
+    """A trial recording written live as MCAP.
+
+    Parameters
+    ----------
+    path : str or Path
+        The ``.mcap`` file (created or truncated).
+    frame_every : int
+        Record every Nth sonar frame (1 = all, 0 = none); replay needs all of them.
+    max_pending_frames, max_pending : int
+        Queue bounds (module docstring).
+    flush_s : float
+        Longest wall time between chunk flushes, s.
+    """
+
+    def __init__(self, path: str | Path, frame_every: int = 1, max_pending_frames: int = MAX_PENDING_FRAMES,
+                 max_pending: int = MAX_PENDING, flush_s: float = FLUSH_S) -> None:
+        from mcap.writer import CompressionType, Writer
+        self.path = str(path)
+        if int(frame_every) < 0:
+            raise ValueError(f"frame_every: {frame_every} must be >= 0 (0 = no frames)")
+        try:
+            self._fh = open(self.path, "wb")
+        except OSError as exc:
+            raise ValueError(f"--record: cannot open {self.path!r} for writing: {exc}") from None
+        self.frame_every = int(frame_every)
+        self.max_pending_frames, self.max_pending, self.flush_s = max_pending_frames, max_pending, flush_s
+        # lz4: fast enough for a 768 kB frame every 0.5 s in the writer thread
+        self._w = Writer(self._fh, chunk_size=8 << 20, compression=CompressionType.LZ4)
+        self._w.start(profile="", library=f"sonarservo {software_version()['sonarservo']}")
+        self._q: queue.SimpleQueue = queue.SimpleQueue()
+        self._pending = 0            # items queued (approximate: += in the loop, -= in the writer)
+        self._pending_frames = 0
+        self._frame_n = 0
+        self.frames_dropped = 0
+        self.records_dropped = 0
+        self.frames = 0
+        self.messages = 0
+        self.bytes = 0
+        self.error: str | None = None
+        self._schemas: dict[str, int] = {}
+        self._channels: dict[str, int] = {}
+        self._seq = 0
+        self._engine: Any = None
+        self._health_key: Any = None
+        self._last_flush = time.monotonic()
+        self._closed = False
+        self._thread = threading.Thread(target=self._run, name="core-recorder", daemon=True)
+        self._thread.start()
+
+    # ------------------------------------------------------------------ loop thread (cheap)
+    def _put(self, item: tuple) -> bool:
+        if self._pending >= self.max_pending or self._closed:
+            self.records_dropped += 1
+            return False
+        self._pending += 1
+        self._q.put(item)
+        return True
+
+    def write(self, kind: str, t: float, payload: dict | None = None) -> None:
+        """An engine record (:class:`core.recorder.Recorder` interface); an applied command
+        that changes the configuration also records the configuration in force."""
+        self._put(("rec", kind, t, payload))
+        if kind == "command" and self._engine is not None and payload:
+            ack = payload.get("ack") or {}
+            if ack.get("ok") and ack.get("op") in ("set", "revert", "save_defaults"):
+                self._put(("config", t, {"reason": f"command {ack.get('op')}",
+                                         "params": self._engine._params_dict()}))
+
+    def inputs(self, t: float, samples: list, armed: bool) -> None:
+        """One poll's samples, as received (the tap calls it)."""
+        dropped = skipped = 0
+        keep = samples
+        for s in samples:
+            if type(s) is M.SonarFrame:
+                keep = []
+                break
+        if keep is not samples:  # frames: every Nth, and only while the queue has room
+            for s in samples:
+                if type(s) is M.SonarFrame:
+                    self._frame_n += 1
+                    if self.frame_every == 0 or (self._frame_n - 1) % self.frame_every:
+                        skipped += 1
+                        continue
+                    if self._pending_frames >= self.max_pending_frames:
+                        dropped += 1
+                        self.frames_dropped += 1
+                        continue
+                    self._pending_frames += 1
+                keep.append(s)
+        self._put(("poll", t, bool(armed), tuple(keep), dropped, skipped))
+
+    def health(self, t: float, health: dict) -> None:
+        """The link health, recorded when a flag (stale, connected, detail) changes."""
+        key = tuple((n, h.stale, h.connected, h.detail) for n, h in health.items())
+        if key != self._health_key:
+            self._health_key = key
+            self._put(("health", t, dict(health)))
+
+    def tap(self, link: Any) -> "TapLink":
+        """``link`` with everything the engine polls from it recorded (give the engine this)."""
+        return TapLink(link, self)
+
+    def attach(self, engine: Any, source: dict | None = None) -> None:
+        """Record the engine's whole configuration now (and after every applied change);
+        ``source``: the scenario or link file (name, text), seed and the like."""
+        self._engine = engine
+        self._put(("config", engine.t, {
+            "reason": "start", "t": float(engine.t), "engine": codec.config_to_json(engine.config),
+            "params": engine._params_dict(), "source": jsonable(source or {}),
+            "version": software_version()}))
+
+    def link_health(self) -> M.LinkHealth:
+        """The recorder as a link health row (``recorder``): drops as ``decode_errors``."""
+        drops = self.frames_dropped + self.records_dropped
+        detail = (f"{os.path.basename(self.path)} {self.bytes / 1e6:.1f} MB, "
+                  f"{self.frames_dropped} frames dropped" + (f", {self.records_dropped} records dropped"
+                                                              if self.records_dropped else ""))
+        if self.error:
+            detail = f"{os.path.basename(self.path)}: writing failed: {self.error}"
+        return M.LinkHealth("recorder", float(self.messages), time.monotonic() - self._last_flush,
+                            drops, stale=self.error is not None, connected=True, detail=detail)
+
+    def status(self) -> dict:
+        return {"path": self.path, "bytes": self.bytes, "messages": self.messages, "frames": self.frames,
+                "frames_dropped": self.frames_dropped, "records_dropped": self.records_dropped,
+                "pending": self._pending, "error": self.error}
+
+    def close(self) -> None:
+        """Write what is queued, the summary and the footer; idempotent."""
+        if self._closed:
+            return
+        self._closed = True
+        self._q.put(_STOP)
+        self._thread.join()
+        try:
+            self._w.finish()
+        except Exception as exc:  # noqa: BLE001
+            self.error = self.error or str(exc)
+        self._fh.close()
+
+    def __enter__(self) -> "McapRecorder":
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
+
+    # ------------------------------------------------------------------ writer thread
+    def _channel(self, topic: str, schema: dict) -> int:
+        cid = self._channels.get(topic)
+        if cid is None:
+            name = schema["title"]
+            if name not in self._schemas:
+                self._schemas[name] = self._w.register_schema(
+                    name=name, encoding="jsonschema", data=json.dumps(schema).encode())
+            cid = self._channels[topic] = self._w.register_channel(
+                topic=topic, message_encoding="json", schema_id=self._schemas[name])
+        return cid
+
+    def _msg(self, topic: str, schema: dict, t: float, msg: dict) -> None:
+        ns = max(0, int(round(float(t) * 1e9))) if t is not None and np.isfinite(t) else 0
+        data = json.dumps(msg, separators=(",", ":"), allow_nan=False).encode()
+        self._w.add_message(channel_id=self._channel(topic, schema), log_time=ns, publish_time=ns,
+                            sequence=self._seq, data=data)
+        self._seq += 1
+        self.messages += 1
+        self.bytes += len(data)
+
+    def _run(self) -> None:
+        from core import export as X
+        last_status = time.monotonic()
+        tf_done = False
+        while True:
+            timeout = max(0.0, self.flush_s - (time.monotonic() - self._last_flush))
+            try:
+                item = self._q.get(timeout=timeout)
+            except queue.Empty:
+                item = None
+            if item is _STOP:
+                break
+            if item is not None:
+                self._pending -= 1
+                try:
+                    if not tf_done:
+                        self._msg(f"{S.PREFIX}/tf", S.FRAME_TRANSFORM_SCHEMA, 0.0, X.view_transform(0))
+                        tf_done = True
+                    self._handle(item, X)
+                except Exception as exc:  # noqa: BLE001 - a bad record or a full disk: count, go on
+                    self.error = f"{type(exc).__name__}: {exc}"
+                    self.records_dropped += 1
+            now = time.monotonic()
+            if now - self._last_flush >= self.flush_s:
+                self._flush()
+                if now - last_status >= 1.0:
+                    last_status = now
+                    self._msg(f"{S.PREFIX}/recorder", S.RECORDER_SCHEMA, getattr(self._engine, "t", 0.0),
+                              {k: v for k, v in self.status().items() if k not in ("path", "error")})
+        self._flush()
+
+    def _flush(self) -> None:
+        try:
+            self._w.flush()  # closes the chunk in progress and flushes the stream to the OS
+        except Exception as exc:  # noqa: BLE001
+            self.error = f"{type(exc).__name__}: {exc}"
+        self._last_flush = time.monotonic()
+
+    def _handle(self, item: tuple, X: Any) -> None:
+        what = item[0]
+        if what == "poll":
+            _, t, armed, samples, dropped, skipped = item
+            self._msg(S.POLL_TOPIC, S.POLL_SCHEMA, t, {"t": t, "armed": armed, "n": len(samples),
+                                                       "frames_dropped": dropped, "frames_skipped": skipped})
+            for s in samples:
+                name = type(s).__name__
+                if name == "SonarFrame":
+                    ns = max(0, int(round(s.t * 1e9)))
+                    self._msg(S.IMAGE_TOPIC, S.RAW_IMAGE_SCHEMA, s.t, codec.image_message(s, ns))
+                    self._msg(S.SONAR_TOPIC, S.SAMPLE_SCHEMAS[name], s.t, codec.frame_to_json(s))
+                    self.frames += 1
+                    self._pending_frames -= 1
+                else:
+                    self._msg(f"{S.INPUT}/{S.SAMPLE_TOPICS[name]}", S.SAMPLE_SCHEMAS[name], s.t,
+                              codec.sample_to_json(s))
+        elif what == "health":
+            _, t, health = item
+            self._msg(S.HEALTH_TOPIC, S.HEALTH_SCHEMA, t, codec.health_to_json(health))
+        elif what == "config":
+            _, t, payload = item
+            self._msg(S.CONFIG_TOPIC, S.CONFIG_SCHEMA, t, jsonable(payload))
+        else:
+            _, kind, t, payload = item
+            rec = {"t": jsonable(t), "kind": kind, **jsonable(payload or {})}
+            ns = max(0, int(round(float(t) * 1e9)))
+            src, line = self.path, self._seq
+            if kind in ("header", "summary"):
+                self._w.add_metadata(name=kind, data=X._metadata(rec))
+            elif kind == "tick":
+                self._msg(f"{S.PREFIX}/tick", S.TICK_SCHEMA, t, {k: v for k, v in rec.items() if k != "kind"})
+            elif kind == "fix":
+                self._msg(f"{S.PREFIX}/fix", S.FIX_SCHEMA, t, X.fix_message(rec))
+                self._msg(f"{S.PREFIX}/wall_points", S.SCENE_UPDATE_SCHEMA, t, X.wall_scene(rec, ns))
+            else:
+                log = {"mode": X.mode_log, "alert": X.alert_log, "command": X.command_log}.get(kind)
+                if log is not None:
+                    self._msg(f"{S.PREFIX}/{kind}", S.LOG_SCHEMA, t, log(rec, ns, src, line))
+                self._msg(f"{S.JOURNAL}/{kind}", S.journal_schema(kind), t,
+                          {k: v for k, v in rec.items() if k != "kind"})
+
+
+class TapLink:
+    """A link whose polls and health the recorder keeps; everything else is the link's own."""
+
+    def __init__(self, link: Any, recorder: McapRecorder) -> None:
+        self._link = link
+        self._rec = recorder
+        self._t = 0.0
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._link, name)
+
+    @property
+    def armed(self) -> bool:
+        return self._link.armed
+
+    def now(self) -> float:
+        self._t = self._link.now()
+        return self._t
+
+    def poll(self) -> list:
+        samples = self._link.poll()
+        self._rec.inputs(self._t, samples, self._link.armed)
+        return samples
+
+    def health(self) -> dict:
+        h = self._link.health()
+        self._rec.health(self._t, h)
+        out = dict(h)
+        out["recorder"] = self._rec.link_health()
+        return out

@@ -1,0 +1,124 @@
+"""MCAP trial recordings: a real lockstep run and a real `sonarservo core --record` process,
+read back with the official `mcap` reader, messages validated against their schemas and
+against Foxglove's own message definitions (foxglove-sdk)."""
+from __future__ import annotations
+
+import json
+import os
+import re
+import signal
+from collections import Counter
+from pathlib import Path
+
+import jsonschema
+import pytest
+from mcap.exceptions import EndOfFile
+from mcap.reader import NonSeekingReader, make_reader
+
+from core.channel import CoreClient
+from core.recording.reader import read_recording
+from core.server import start_core_process
+from helpers import wait_for
+from sim.experiments.run import run_scenario
+from sim.scenario import load_scenario
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory):
+    path = tmp_path_factory.mktemp("rec") / "run.mcap"
+    res = run_scenario(load_scenario("paper-calm"), 1, 10.0, record=str(path), keep_series=False)
+    return path, res["summary"]
+
+
+def _official(path: Path):
+    with open(path, "rb") as fh:
+        reader = make_reader(fh)
+        summary = reader.get_summary()
+        msgs = [(ch.topic, sch, msg, json.loads(msg.data)) for sch, ch, msg in reader.iter_messages(log_time_order=False)]
+    return summary, msgs
+
+
+def test_recording_keeps_every_input_output_and_the_configuration(recorded):
+    path, summary = recorded
+    summ, msgs = _official(path)
+    topics = Counter(t for t, *_ in msgs)
+    assert topics["/sonarservo/tick"] == topics["/sonarservo/in/poll"] == 500
+    assert topics["/sonarservo/sonar/image"] == topics["/sonarservo/in/sonar"] == topics["/sonarservo/fix"] == 20
+    ticks = [d for t, _, _, d in msgs if t == "/sonarservo/tick"]
+    for dev in ("gyro", "dvl", "depth", "attitude"):   # every sample the engine counted is in the file
+        assert topics[f"/sonarservo/in/{dev}"] == sum(d["samples"][dev] for d in ticks) > 0
+    (cfg,) = [d for t, _, _, d in msgs if t == "/sonarservo/config"]
+    assert cfg["reason"] == "start" and cfg["source"]["scenario"] == "paper-calm"
+    assert "[setpoint]" in cfg["source"]["text"] and cfg["source"]["seed"] == 1
+    assert cfg["engine"]["detector"]["threshold"] == cfg["params"]["detector"]["threshold"]
+    assert set(cfg["version"]) == {"sonarservo", "python", "numpy"}
+    (arm,) = [d for t, _, _, d in msgs if t == "/sonarservo/journal/command"]
+    assert arm["command"] == {"op": "arm"} and arm["ack"]["ok"] is True
+    img = next(d for t, _, _, d in msgs if t == "/sonarservo/sonar/image")
+    assert img["encoding"] == "mono8" and img["step"] == img["width"]
+    assert summ.statistics.message_count == len(msgs)
+
+
+def test_every_message_validates_against_its_schema_and_foxglove_definitions(recorded):
+    import foxglove.messages as fm
+    path, _ = recorded
+    summ, msgs = _official(path)
+    validators = {sid: jsonschema.Draft202012Validator(json.loads(s.data)) for sid, s in summ.schemas.items()}
+    for sid, s in summ.schemas.items():
+        jsonschema.Draft202012Validator.check_schema(json.loads(s.data))
+    for topic, sch, _, d in msgs:
+        validators[sch.id].validate(d)
+    names = {sch.name for _, sch, _, _ in msgs}
+    assert {"foxglove.RawImage", "foxglove.Log", "foxglove.SceneUpdate", "foxglove.FrameTransform"} <= names
+    # Foxglove's own definitions: the SDK's field list is our schema's, and the messages build its objects
+    for name in ("RawImage", "Log"):
+        schema = json.loads(next(s.data for s in summ.schemas.values() if s.name == f"foxglove.{name}"))
+        sdk_fields = re.findall(r":param (\w+):", getattr(fm, name).__doc__)
+        assert sorted(schema["properties"]) == sorted(sdk_fields)
+    import base64
+    for topic, sch, _, d in msgs:
+        if sch.name == "foxglove.RawImage":
+            fm.RawImage(**{**d, "timestamp": fm.Timestamp(**d["timestamp"]), "data": base64.b64decode(d["data"])})
+        elif sch.name == "foxglove.Log":
+            levels = {lv.value: lv for lv in (fm.LogLevel.Unknown, fm.LogLevel.Debug, fm.LogLevel.Info,
+                                              fm.LogLevel.Warning, fm.LogLevel.Error, fm.LogLevel.Fatal)}
+            fm.Log(**{**d, "timestamp": fm.Timestamp(**d["timestamp"]), "level": levels[d["level"]]})
+
+
+def test_sigkill_of_a_recording_core_loses_at_most_one_second(tmp_path):
+    """A real `sonarservo core --record X.mcap` killed with SIGKILL: the official stream
+    reader reads the unfinished file up to within 1 s of the core's time at the kill."""
+    path = tmp_path / "killed.mcap"
+    proc, address = start_core_process("paper-calm", arm=True, speed=1.0, log_path=tmp_path / "core.log",
+                                       extra=["--record", str(path)])
+    client = CoreClient(address)
+    try:
+        latest: dict = {}
+
+        def telemetry_past(t: float) -> bool:
+            tel = client.poll_telemetry()
+            if tel is not None:
+                latest.update(tel)
+            return latest.get("t", 0.0) >= t
+
+        assert wait_for(lambda: telemetry_past(4.0), timeout=60.0), (tmp_path / "core.log").read_text()
+        t_seen = latest["t"]           # the core's time just before the kill (at 10 Hz telemetry)
+        assert latest["links"]["recorder"]["decode_errors"] == 0   # nothing dropped, shown as a link
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=10)
+    finally:
+        client.close()
+        if proc.poll() is None:
+            proc.kill()
+    with open(path, "rb") as fh:               # no summary, no footer: the official stream reader
+        ticks = []
+        try:
+            for _, ch, msg in NonSeekingReader(fh).iter_messages(log_time_order=False):
+                if ch.topic == "/sonarservo/tick":
+                    ticks.append(json.loads(msg.data)["t"])
+        except EndOfFile:
+            pass                                # the file ends inside a chunk that never closed
+    assert ticks and ticks == sorted(ticks)
+    assert t_seen - ticks[-1] <= 1.0, (t_seen, ticks[-1])
+    rec = read_recording(path)
+    assert not rec.finished and len(rec.topic("/sonarservo/tick")) == len(ticks)

@@ -1,0 +1,64 @@
+"""sonarservo replay: a recorded simulator run re-run open loop through detection, fusion and control."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from core.recording.replay import load_inputs, replay
+from sim.experiments.run import run_scenario
+from sim.scenario import load_scenario
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def inputs(tmp_path_factory):
+    path = tmp_path_factory.mktemp("replay") / "run.mcap"
+    run_scenario(load_scenario("paper-calm"), 1, 12.0, record=str(path), keep_series=False)
+    return path, load_inputs(path)
+
+
+def test_replay_with_unchanged_parameters_reproduces_fixes_estimates_and_tau_bit_for_bit(inputs):
+    _, inp = inputs
+    rep = replay(inp)
+    assert rep["exact"] and rep["ticks"] == 600 and rep["ticks_mode_differs"] == 0
+    rec, rp = rep["series"]["recorded"], rep["series"]["replayed"]
+    assert [r["tau"] for r in rec] == [r["tau"] for r in rp]
+    assert [r["estimate"]["x"] for r in rec] == [r["estimate"]["x"] for r in rp]
+    fr, fp = rep["series"]["fixes_recorded"], rep["series"]["fixes_replayed"]
+    assert len(fr) == len(fp) == 24 and [(f["x"], f["psi"]) for f in fr] == [(f["x"], f["psi"]) for f in fp]
+    assert all(s["max"] == 0.0 and s["identical"] == s["compared"] for s in rep["differences"].values())
+
+
+def test_a_higher_threshold_changes_the_fixes_counts_and_positions(inputs):
+    _, inp = inputs
+    base = replay(inp)
+    rep = replay(inp, {"threshold": 200.0})
+    assert not rep["exact"]
+    assert rep["fixes"]["replayed"]["accepted"] < base["fixes"]["replayed"]["accepted"]
+    assert rep["fixes"]["changed"] > 0 and rep["differences"]["fix_x"]["max"] > 0.05
+    assert rep["differences"]["tau_X"]["max"] > 0.0
+
+
+def test_cli_replays_with_json_csv_and_plot(inputs, tmp_path):
+    path, _ = inputs
+    out = tmp_path / "r.json"
+    p = subprocess.run([sys.executable, "-m", "sonarservo", "replay", str(path), "--set", "threshold=200",
+                        "--json", str(out), "--csv", str(tmp_path / "r.csv"), "--plot", str(tmp_path / "r.png")],
+                       cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    rep = json.loads(out.read_text())
+    assert rep["set"] == {"threshold": 200.0} and rep["fixes"]["changed"] > 0
+    assert (tmp_path / "r.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert len((tmp_path / "r.csv").read_text().splitlines()) == 601
+
+
+def test_cli_refuses_an_unknown_key_naming_it(inputs):
+    path, _ = inputs
+    p = subprocess.run([sys.executable, "-m", "sonarservo", "replay", str(path), "--set", "thresh=1"],
+                       cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert p.returncode == 2 and "thresh: unknown key" in p.stderr and "Traceback" not in p.stderr
