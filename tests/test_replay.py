@@ -62,3 +62,20 @@ def test_cli_refuses_an_unknown_key_naming_it(inputs):
     p = subprocess.run([sys.executable, "-m", "sonarservo", "replay", str(path), "--set", "thresh=1"],
                        cwd=REPO, capture_output=True, text=True, timeout=120)
     assert p.returncode == 2 and "thresh: unknown key" in p.stderr and "Traceback" not in p.stderr
+
+
+def test_real_oculus_pings_import_as_a_recording_and_replay_through_the_detector(data_dir, tmp_path):
+    from core.recording.oculus_import import import_oculus
+    out = tmp_path / "oculus.mcap"
+    st = import_oculus([str(data_dir / "sonar" / "one_ping_8bit.raw"),
+                        str(data_dir / "sonar" / "three_pings_8bit.raw")], str(out))
+    assert st["pings"] == 4 and st["frames"] == 4 and st["frames_dropped"] == 0
+    inp = load_inputs(out)
+    first = inp.ticks[0].samples[0]
+    assert first.source == "oculus" and first.image.shape == (703, 256)
+    same = replay(inp)
+    assert same["exact"] and same["fixes"]["recorded"]["total"] == 4
+    fix0 = same["series"]["fixes_replayed"][0]
+    assert fix0["accepted"] and 0.6 <= fix0["x"] <= 1.0      # the real band at ~0.74 m
+    blind = replay(inp, {"threshold": 250.0})
+    assert blind["fixes"]["replayed"]["accepted"] == 0 and blind["fixes"]["changed"] >= 1
