@@ -437,6 +437,13 @@ class Simulator:
             while self._pending and self._pending[0][0] <= t_ms:
                 self._out.append(self._pending.popleft()[1])
 
+    def set_sonar_rate(self, rate_hz: float) -> None:
+        """Capture sonar frames at ``rate_hz`` from the next capture on (a head told to ping at
+        another rate, sim.virtual.oculus); Hz > 0."""
+        if self.sonar is None or not rate_hz > 0:
+            raise ValueError(f"set_sonar_rate: {rate_hz!r} Hz needs a sonar and a rate > 0")
+        self._sonar_period_ms = 1000.0 / float(rate_hz)
+
     def drain(self) -> list:
         """Samples produced since the last drain, in arrival order, each stamped with its
         measurement time (sonar frames: capture time; they arrive ``latency_s`` later)."""

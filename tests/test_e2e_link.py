@@ -80,7 +80,8 @@ def vehicle(tmp_path):
     proc = subprocess.Popen(
         [sys.executable, "-m", "sonarservo", "vehicle", "paper-calm", "--link-out", str(link),
          "--run-dir", str(tmp_path / "dev"), "--truth-out", str(truth), "--keller-echo",
-         "--signing-key", str(key), "--core-port", "0", "--gcs-port", "0"],  # free port, no GCS
+         "--signing-key", str(key), "--core-port", "0", "--gcs-port", "0",  # free port, no GCS
+         "--sonar-port", "0", "--sonar-status-port", "0"],  # a free Oculus port, no status datagrams
         stdout=log, stderr=subprocess.STDOUT, env={**os.environ, "PYTHONUNBUFFERED": "1"})
     try:
         if not wait_for(lambda: link.exists() or proc.poll() is not None, 120.0):  # numba may compile first

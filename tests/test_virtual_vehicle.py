@@ -30,8 +30,9 @@ def test_cli_writes_a_valid_link_file_on_loopback_and_exits_after_duration(tmp_p
     link = tmp_path / "link.toml"
     t0 = time.monotonic()
     assert cli_main(["vehicle", "--link-out", str(link), "--run-dir", str(tmp_path / "dev"),
-                     "--duration", "0.5", "--seed", "3"]) == 0
-    assert "scenario paper-calm" in capsys.readouterr().out
+                     "--duration", "0.5", "--seed", "3", "--sonar-port", "0", "--sonar-status-port", "0"]) == 0
+    out = capsys.readouterr().out
+    assert "scenario paper-calm" in out and "Oculus at tcp 127.0.0.1:" in out and "status to" not in out
     lf = load_linkfile(link)
     assert lf.sonar.host == "127.0.0.1" and lf.autopilot.url.startswith("udpin:127.0.0.1:")
     assert {lf.dvl.port, lf.gyro.port, lf.depth.port} == {str(tmp_path / "dev" / d) for d in ("dvl", "gyro", "depth")}
@@ -202,3 +203,64 @@ def test_gyro_unplugged_while_servoing_engine_failsafes_and_thrust_goes_to_zero(
     finally:
         stop.set()
         hw.close()
+
+
+# ------------------------------------------------------------------ the devices as the real tools see them
+def _fire_and_collect(port, n, **fire):
+    import socket as so
+
+    from core.protocols.oculus import OculusStream, encode_simple_fire
+    c = so.create_connection(("127.0.0.1", port))
+    c.settimeout(5.0)
+    s, got = OculusStream(), []
+    try:
+        c.sendall(encode_simple_fire(**fire))
+        while len(got) < n:
+            got += s.feed(c.recv(1 << 16))
+    finally:
+        c.close()
+    return got
+
+
+def test_oculus_pings_at_the_rate_it_is_fired_at_not_the_scenarios(veh):
+    pings = _fire_and_collect(veh.sonar.port, 9, master_mode=2, ping_rate=0, range_m=6.0)  # 10 Hz
+    t_ms = np.array([p.ping_start_time for p in pings])  # capture times on the simulation's clock
+    # the capture already due at the scenario's 2 Hz comes first, then every 100 ms
+    assert np.all(np.diff(t_ms[2:]) == 100.0), t_ms  # 10 Hz, where the scenario's sonar runs at 2 Hz
+    assert all(p.n_ranges == 300 for p in pings)  # 6 m at the scenario's 2 cm bins
+
+
+def test_every_sensor_reports_the_same_water_temperature(tmp_path):
+    """Keller T/TOB1, the DVL's PD0 temperature, SCALED_PRESSURE2 and the Oculus ping and status
+    all report sim.virtual.vehicle.WATER_TEMPERATURE_C (they disagreed: 15 / 15 / 20 C)."""
+    import socket as so
+
+    from core.drivers.depth import KellerDepthDriver
+    from core.protocols.oculus import decode_status
+    from core.protocols.pd0 import Pd0Stream
+    from sim.virtual.vehicle import WATER_TEMPERATURE_C
+    u = so.socket(so.AF_INET, so.SOCK_DGRAM)
+    u.bind(("127.0.0.1", 0))
+    u.settimeout(5.0)
+    veh = VirtualVehicle("paper-calm", tmp_path / "dev", gcs_port=None, sonar_status_port=u.getsockname()[1]).start()
+    gcs = mavlink2_connection(f"udpin:127.0.0.1:{veh.mav_port}", source_system=255, source_component=190)
+    depth = KellerDepthDriver(str(tmp_path / "dev" / "depth"), poll_hz=20.0, tob1_every=2)
+    fd = os.open(tmp_path / "dev" / "dvl", os.O_RDONLY | os.O_NOCTTY)
+    try:
+        sp2 = gcs.recv_match(type="SCALED_PRESSURE2", blocking=True, timeout=5)
+        assert sp2 is not None and sp2.temperature == round(WATER_TEMPERATURE_C * 100)  # cdegC
+        s, ens = Pd0Stream(), []
+        while not ens:
+            ens = s.feed(os.read(fd, 4096))
+        assert ens[0].variable.temperature == WATER_TEMPERATURE_C
+        assert wait_for(lambda: depth.temperature_c is not None and math.isfinite(depth.temperature_c), 5.0)
+        assert depth.temperature_c == pytest.approx(WATER_TEMPERATURE_C)
+        assert _fire_and_collect(veh.sonar.port, 1, ping_rate=4, range_m=4.0)[0].temperature == WATER_TEMPERATURE_C
+        assert decode_status(u.recv(4096)).temperatures == (WATER_TEMPERATURE_C,) * 8
+        assert WATER_TEMPERATURE_C == 15.0
+    finally:
+        os.close(fd)
+        depth.close()
+        gcs.close()
+        veh.close()
+        u.close()

@@ -19,13 +19,15 @@ from typing import Callable
 
 from core.drivers import SampleBuffer
 from core.validate import choice
-from core.protocols.oculus import OculusPing, OculusStream, encode_simple_fire, to_sonar_frame
+from core.protocols.oculus import (
+    FLAG_16_BIT, FLAG_RANGE_IN_M, FLAG_SEND_GAIN, FLAG_SIMPLE_RETURN, PING_RATE_HZ, OculusPing, OculusStream,
+    encode_simple_fire, to_sonar_frame,
+)
 
 #: SimpleFire pingRate code by rate in Hz.
-PING_RATE_CODE = {10.0: 0, 15.0: 1, 40.0: 2, 5.0: 3, 2.0: 4}
+PING_RATE_CODE = {hz: code for code, hz in PING_RATE_HZ.items() if hz > 0}
 #: The ping rates an Oculus takes, Hz.
 RATES_HZ = tuple(sorted(int(r) for r in PING_RATE_CODE))
-FLAG_RANGE_IN_M, FLAG_SIMPLE_RETURN = 0x01, 0x08
 
 
 class OculusClient(SampleBuffer):
@@ -43,6 +45,10 @@ class OculusClient(SampleBuffer):
         Capture-to-arrival delay subtracted from the arrival time, s.
     gain_pct, master_mode : float, int
         SimpleFire gain (%) and mode (1 LF wide, 2 HF narrow).
+    bits : {8, 16}
+        Sample size asked for (fire flag bit 1); 16-bit pings are scaled to 8 bits on arrival.
+    row_gain : bool
+        Ask for the 4-byte gain before each image row (fire flag bit 2).
     stale_s : float
         Stale after this long without a frame, s.
     clock : callable
@@ -55,12 +61,14 @@ class OculusClient(SampleBuffer):
                  latency_s: float = 0.0, gain_pct: float = 50.0, master_mode: int = 1,
                  stale_s: float = 2.0, fire_every_s: float = 1.0, backoff_s: float = 0.1,
                  backoff_max_s: float = 2.0, connect_timeout_s: float = 1.0,
-                 clock: Callable[[], float] = time.monotonic) -> None:
+                 clock: Callable[[], float] = time.monotonic, bits: int = 8, row_gain: bool = False) -> None:
         choice("sonar.rate", rate, RATES_HZ)
+        choice("sonar.bits", bits, (8, 16))
         self.host, self.port = host, int(port)
+        flags = FLAG_RANGE_IN_M | FLAG_SIMPLE_RETURN | (FLAG_16_BIT if bits == 16 else 0) | \
+            (FLAG_SEND_GAIN if row_gain else 0)
         self.fire = encode_simple_fire(master_mode=master_mode, ping_rate=PING_RATE_CODE[float(rate)],
-                                       range_m=float(range_m), gain_percent=float(gain_pct),
-                                       flags=FLAG_RANGE_IN_M | FLAG_SIMPLE_RETURN)
+                                       range_m=float(range_m), gain_percent=float(gain_pct), flags=flags)
         self.latency_s = float(latency_s)
         self.clock = clock
         self.fire_every_s = fire_every_s

@@ -6,7 +6,8 @@ nothing is copied from it). Every message starts with a 16-byte header::
     0 u16 oculusId 0x4F53 | 2 u16 srcId | 4 u16 dstId | 6 u16 msgId | 8 u16 msgVersion
     10 u32 payloadSize (excludes the header) | 14 u16 spare
 
-Implemented: SimpleFire (msgId 0x15, host -> sonar, 53 B v1 / 89 B v2) and SimplePingResult
+Implemented: SimpleFire (msgId 0x15, host -> sonar, 53 B v1 / 89 B v2), the status datagram
+(142 B, UDP 52102, :class:`OculusStatus`) and SimplePingResult
 (msgId 0x23, sonar -> host) in the v1 layout (msgVersion 0 and 1; the liboculus capture says
 0) and the v2 layout (msgVersion 2, per oculus-python, not checked on a capture). **All
 offsets, including imageOffset, count from the message's first byte.** The image is
@@ -35,12 +36,28 @@ MSG_LOGS = 0x80
 TCP_PORT = 52100
 UDP_STATUS_PORT = 52102
 
+MSG_STATUS = 0x01  # receivers check only oculusId and the 142-byte size; the ID is our choice
+STATUS_BYTES = 142
+#: Part number of the M750d the simulator plays (liboculus' partNumberM750d).
+PART_NUMBER_M750D = 1032
+DEVICE_TYPE_IMAGING_SONAR = 1
+
 FLAG_RANGE_IN_M = 0x01
 FLAG_16_BIT = 0x02
 FLAG_SEND_GAIN = 0x04
 FLAG_SIMPLE_RETURN = 0x08
 
+#: SimpleFire pingRate code -> the most pings a second it allows, Hz (5 = standby, none).
+PING_RATE_HZ = {0: 10.0, 1: 15.0, 2: 40.0, 3: 5.0, 4: 2.0, 5: 0.0}
+#: The M750d's two modes (masterMode 1 low frequency wide, 2 high frequency narrow): the
+#: greatest range each reaches (m; a range fired in percent is a share of it) and its frequency.
+MAX_RANGE_M = {1: 120.0, 2: 40.0}
+FREQUENCY_HZ = {1: 750e3, 2: 1.2e6}
+#: The shortest range a head takes, m.
+MIN_RANGE_M = 0.1
+
 _HEADER = struct.Struct("<HHHHHIH")
+_STATUS = struct.Struct("<IHHI6I4s4s4s6s8dd")  # at 16, 126 B -> 142
 _FIRE = struct.Struct("<BBBBBdddd")  # at 16, 37 B -> 53
 _FIRE_V2_EXT = struct.Struct("<I8I")  # at 53, 36 B -> 89
 _PING_V1 = struct.Struct("<IIddddIBdHHIII")  # at 53, 69 B -> 122
@@ -179,6 +196,79 @@ class OculusPing:
     def version(self) -> int:
         """Layout used: 1 (msgVersion 0 or 1) or 2."""
         return 2 if self.header.msg_version == 2 else 1
+
+
+@dataclass(frozen=True, slots=True)
+class OculusStatus:
+    """The status datagram a head broadcasts about once a second on UDP 52102 (142 B).
+
+    Layout after the 16-byte header: u32 deviceId, u16 deviceType, u16 partNumber, u32
+    status, 6 u32 firmware versions and dates, IP address, mask and the connected host's IP
+    (4 bytes each, network order), 6-byte MAC, 8 f64 temperatures (deg C), f64 pressure (bar).
+
+    Attributes
+    ----------
+    device_id, device_type, part_number, status : int
+    versions : tuple of 6 int
+        arm0 version, date, arm1 version, date, bitfile version, date.
+    ip, mask, connected_ip : str
+        Dotted quads.
+    mac : bytes
+        6 bytes.
+    temperatures : tuple of 8 float
+        deg C.
+    pressure : float
+        bar.
+    """
+
+    device_id: int
+    device_type: int = DEVICE_TYPE_IMAGING_SONAR
+    part_number: int = PART_NUMBER_M750D
+    status: int = 0
+    versions: tuple[int, ...] = (0,) * 6
+    ip: str = "127.0.0.1"
+    mask: str = "255.0.0.0"
+    connected_ip: str = "0.0.0.0"
+    mac: bytes = bytes(6)
+    temperatures: tuple[float, ...] = (0.0,) * 8
+    pressure: float = 0.0
+
+
+def encode_status(st: OculusStatus, source_id: int | None = None) -> bytes:
+    """The 142-byte status datagram (header source ID = the device ID unless given)."""
+    import socket as _socket
+    body = _STATUS.pack(st.device_id, st.device_type, st.part_number, st.status, *st.versions,
+                        _socket.inet_aton(st.ip), _socket.inet_aton(st.mask), _socket.inet_aton(st.connected_ip),
+                        bytes(st.mac), *st.temperatures, st.pressure)
+    src = st.device_id & 0xFFFF if source_id is None else source_id
+    return _HEADER.pack(OCULUS_ID, src, 0, MSG_STATUS, 0, len(body), 0) + body
+
+
+def decode_status(buf: bytes | bytearray | memoryview) -> OculusStatus:
+    """Decode a status datagram. Raises DecodeError unless it is 142 bytes with the Oculus ID
+    (the two checks the Blueprint and liboculus receivers make)."""
+    import socket as _socket
+    if len(buf) != STATUS_BYTES:
+        raise DecodeError(f"Oculus status: {len(buf)} bytes, expected {STATUS_BYTES}", 0)
+    decode_header(buf)
+    v = _STATUS.unpack_from(buf, HEADER_BYTES)
+    return OculusStatus(v[0], v[1], v[2], v[3], tuple(v[4:10]), _socket.inet_ntoa(v[10]), _socket.inet_ntoa(v[11]),
+                        _socket.inet_ntoa(v[12]), v[13], tuple(v[14:22]), v[22])
+
+
+def fired_range_m(fire: OculusFire) -> float:
+    """The range a head works to for ``fire``, m: the range field in metres (flag bit 0) or
+    as a percentage of the mode's greatest range, within [MIN_RANGE_M, MAX_RANGE_M[mode]]."""
+    top = MAX_RANGE_M.get(fire.master_mode, MAX_RANGE_M[2])
+    r = fire.range if fire.flags & FLAG_RANGE_IN_M else fire.range / 100.0 * top
+    return float(min(top, max(MIN_RANGE_M, r))) if math.isfinite(r) else top
+
+
+def ping_rate_hz(fire: OculusFire, speed_of_sound: float = 1500.0) -> float:
+    """Pings a second for ``fire``: its pingRate (a maximum, 0 for standby), and never more
+    than one echo's round trip to the fired range allows, ``c / (2 R)``, Hz."""
+    asked = PING_RATE_HZ.get(fire.ping_rate, 0.0)
+    return min(asked, speed_of_sound / (2.0 * fired_range_m(fire))) if asked > 0 else 0.0
 
 
 # --------------------------------------------------------------------------- decoding

@@ -1,29 +1,77 @@
-"""The virtual sonar: an Oculus M-series head serving SimplePingResult on TCP loopback."""
+"""The virtual sonar: an Oculus M750d head serving SimplePingResult on TCP and broadcasting its
+status on UDP, on loopback only."""
 from __future__ import annotations
 
+import ipaddress
 import math
 import socket
 import threading
+from typing import Callable
 
 import numpy as np
 
-#: SimpleFire pingRate code -> Hz (5 = standby, no pings).
-PING_RATE_HZ = {0: 10.0, 1: 15.0, 2: 40.0, 3: 5.0, 4: 2.0, 5: 0.0}
+from core.protocols import oculus as O
+from core.protocols.oculus import PING_RATE_HZ  # noqa: F401  (re-exported by sim.virtual)
+
+#: A ping's row gain when fire flag bit 2 asks for one: the simulated rows are as rendered
+#: (unity gain). The real scale of the 4-byte gain is uncertain (docs/PROTOCOLS.md §4.2).
+ROW_GAIN_UNITY = 1
+
+
+def _loopback(host: str, what: str) -> str:
+    try:
+        ok = ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        ok = False
+    if not ok:
+        raise ValueError(f"oculus: {what} {host!r} is not a loopback address (the simulated head "
+                         f"never sends off this machine)")
+    return host
 
 
 class OculusServer:
-    """An Oculus M-series sonar head on TCP loopback (docs/PROTOCOLS.md §4.2).
+    """An Oculus M750d sonar head on loopback (docs/PROTOCOLS.md §4.2).
 
-    It pings only once a client has sent SimpleFire, and honours the latest one: frames are
-    sent no faster than its ping rate (the simulator's frames are decimated to it; standby
-    stops them) and cut or zero-padded to its range (rows beyond the simulated range hold no
-    return). Frames are served as SimplePingResult v1, 8-bit, range-major, bearings in
-    0.01 deg, image rows from range 0 (the simulated near-range offset is zero-filled).
+    It pings only once a client has sent SimpleFire, and honours the latest one:
+
+    - ping rate: the fired rate code (10, 15, 40, 5, 2 Hz, standby), never more than one round
+      trip to the fired range allows (:func:`core.protocols.oculus.ping_rate_hz`); frames are
+      sent no faster (:attr:`rate_hz` tells the simulation how often to render);
+    - range: metres (flag bit 0) or a percentage of the mode's greatest range (120 m low
+      frequency, 40 m high), cut or zero-padded to it (rows beyond the simulated range hold no
+      return);
+    - 8- or 16-bit samples (flag bit 1; 16-bit samples are the 8-bit render x 257, full scale
+      to full scale), and a 4-byte gain before each row when flag bit 2 asks for it;
+    - frames are SimplePingResult v1 (msgVersion 1), or v2 to a version-2 SimpleFire,
+      range-major, bearings in 0.01 deg, rows from range 0 (the simulated near-range offset is
+      zero-filled), the mode's frequency, the water temperature, pingStartTime the capture
+      time (v1: u32 ms, v2: f64 s, on the simulation's clock).
+
+    Every ``status_period_s`` it sends the 142-byte status datagram to UDP
+    ``status_host:status_port`` (52102 on a real head, which broadcasts it; here loopback only:
+    any other address is refused).
+
+    Parameters
+    ----------
+    host, port : str, int
+        TCP listening address (loopback); 0 = a free port (``sonarservo vehicle`` binds the
+        real head's :data:`core.protocols.oculus.TCP_PORT`, 52100).
+    status_host, status_port : str, int or None
+        Where status datagrams go (a loopback address, 127.255.255.255 for the loopback
+        broadcast; ``sonarservo vehicle`` sends to UDP_STATUS_PORT, 52102); None = no status.
+    temperature_c : callable() -> float
+        Water temperature now, deg C (the ping's and the status's).
+    device_id : int
+        The head's ID (header source ID and status deviceId).
     """
 
-    def __init__(self, host: str = "127.0.0.1", port: int = 0) -> None:
-        from core.protocols import oculus as O
+    def __init__(self, host: str = "127.0.0.1", port: int = 0, *, status_host: str = "127.0.0.1",
+                 status_port: int | None = None, status_period_s: float = 1.0,
+                 temperature_c: Callable[[], float] = lambda: 15.0, device_id: int = 7892) -> None:
+        _loopback(host, "TCP address")
         self.O = O
+        self.temperature_c = temperature_c
+        self.device_id = int(device_id)
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         self.sock.bind((host, port))
@@ -31,38 +79,69 @@ class OculusServer:
         self.host, self.port = self.sock.getsockname()[:2]
         self._lock = threading.Lock()
         self._clients: list[socket.socket] = []
+        self._peer = "0.0.0.0"
         self.fire = None  # latest OculusFire
         self.fires = 0
         self.pings = 0
         self.ping_id = 0
+        self.statuses = 0
         self._last_ping_t = -math.inf
         self._stop = threading.Event()
         self._threads = [threading.Thread(target=self._accept, name="oculus-accept", daemon=True)]
-        self._threads[0].start()
+        self.status_addr = None
+        self._udp = None
+        if status_port is not None:
+            self.status_addr = (_loopback(status_host, "status address"), int(status_port))
+            self.status_period_s = float(status_period_s)
+            self._udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            self._udp.setsockopt(socket.SOL_SOCKET, socket.SO_BROADCAST, 1)
+            self._threads.append(threading.Thread(target=self._status_loop, name="oculus-status", daemon=True))
+        for th in self._threads:
+            th.start()
 
     @property
     def rate_hz(self) -> float:
-        return 0.0 if self.fire is None else PING_RATE_HZ.get(self.fire.ping_rate, 0.0)
+        """Pings a second the latest SimpleFire gets (0: none yet, or standby)."""
+        return 0.0 if self.fire is None else O.ping_rate_hz(self.fire)
 
     @property
     def range_m(self) -> float:
-        return float("nan") if self.fire is None else float(self.fire.range)
+        """The range pinged to, m (NaN before the first SimpleFire)."""
+        return float("nan") if self.fire is None else O.fired_range_m(self.fire)
+
+    def status(self) -> O.OculusStatus:
+        """The status the head reports now."""
+        t = float(self.temperature_c())
+        return O.OculusStatus(self.device_id, versions=(0x01020003, 0, 0x01020003, 0, 0x00010000, 0),
+                              ip=self.host, mask="255.0.0.0", connected_ip=self._peer,
+                              mac=bytes((0x00, 0x1B, 0x8E, 0x00, (self.device_id >> 8) & 0xFF, self.device_id & 0xFF)),
+                              temperatures=(t,) * 8, pressure=0.0)
+
+    def _status_loop(self) -> None:
+        while not self._stop.is_set():
+            try:
+                self._udp.sendto(O.encode_status(self.status()), self.status_addr)
+                self.statuses += 1
+            except OSError:
+                pass
+            self._stop.wait(self.status_period_s)
 
     def _accept(self) -> None:
         self.sock.settimeout(0.1)
         while not self._stop.is_set():
             try:
-                c, _ = self.sock.accept()
+                c, peer = self.sock.accept()
             except (socket.timeout, OSError):
                 continue
             c.settimeout(0.5)
             with self._lock:
                 self._clients.append(c)
+                self._peer = peer[0]
             th = threading.Thread(target=self._read, args=(c,), name="oculus-rx", daemon=True)
             th.start()
 
     def _read(self, c: socket.socket) -> None:
-        stream = self.O.OculusStream()
+        stream = O.OculusStream()
         while not self._stop.is_set():
             try:
                 data = c.recv(4096)
@@ -73,7 +152,7 @@ class OculusServer:
             if not data:
                 break
             for m in stream.feed(data):
-                if isinstance(m, self.O.OculusFire):
+                if isinstance(m, O.OculusFire):
                     self.fire = m
                     self.fires += 1
         self._drop(c)
@@ -99,8 +178,8 @@ class OculusServer:
             c.close()
 
     def encode(self, frame) -> bytes:
-        """SimplePingResult bytes for a simulated frame, cut/padded to the fired range."""
-        O = self.O
+        """SimplePingResult bytes for a simulated frame, as the latest SimpleFire asks."""
+        fire = self.fire
         bin_m = float(frame.bin_m)
         pad = int(round(frame.range_start / bin_m))
         img = frame.image
@@ -111,11 +190,19 @@ class OculusServer:
             img = img[:n_want]
         else:
             img = np.vstack([img, np.zeros((n_want - img.shape[0], img.shape[1]), np.uint8)])
+        img = np.ascontiguousarray(img, np.uint8)
+        if fire.flags & O.FLAG_16_BIT:
+            img = img.astype(np.uint16) * np.uint16(257)
+        row_gain = np.full(img.shape[0], ROW_GAIN_UNITY, np.uint32) if fire.flags & O.FLAG_SEND_GAIN else None
         self.ping_id += 1
-        ping = O.make_ping(np.ascontiguousarray(img, np.uint8), frame.bearings, bin_m, ping_id=self.ping_id,
-                           master_mode=self.fire.master_mode, ping_rate=self.fire.ping_rate,
-                           range_m=self.range_m, gain_percent=self.fire.gain_percent,
-                           speed_of_sound=1500.0)
+        v2 = fire.header.msg_version == 2  # a head answers in the layout it was fired in
+        t0 = float(frame.t) if v2 else float(int(round(frame.t * 1000.0)) & 0xFFFFFFFF)
+        ping = O.make_ping(img, frame.bearings, bin_m, ping_id=self.ping_id, master_mode=fire.master_mode,
+                           ping_rate=fire.ping_rate, range_m=self.range_m, gain_percent=fire.gain_percent,
+                           frequency=O.FREQUENCY_HZ.get(fire.master_mode, O.FREQUENCY_HZ[2]),
+                           flags=fire.flags, speed_of_sound=1500.0, temperature=float(self.temperature_c()),
+                           ping_start_time=t0, row_gain=row_gain, version=2 if v2 else 1,
+                           source_id=self.device_id)
         return O.encode_simple_ping(ping)
 
     def serve(self, frame, now: float | None = None) -> bool:
@@ -146,4 +233,6 @@ class OculusServer:
         self.disconnect_all()
         self.sock.close()
         for th in self._threads:
-            th.join(1.0)
+            th.join(1.5)
+        if self._udp is not None:
+            self._udp.close()

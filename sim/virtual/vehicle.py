@@ -10,6 +10,7 @@ import threading
 import time
 from pathlib import Path
 
+from core.protocols.oculus import TCP_PORT as SONAR_PORT, UDP_STATUS_PORT as SONAR_STATUS_PORT
 from sim.virtual.autopilot import MavlinkVehicle
 from sim.virtual.gyro import Dsp3000Device
 from sim.virtual.keller import KellerSlave
@@ -21,8 +22,11 @@ from sim.virtual.pty import PtyDevice
 #: core at UDP 127.0.0.1:CORE_PORT and to a ground station at 127.0.0.1:GCS_PORT.
 CORE_PORT = 14555
 GCS_PORT = 14550
-#: Water temperature the depth sensors report, degC.
-KELLER_TEMPERATURE_C = 15.0
+#: The water temperature every simulated sensor reports, degC: the Keller's T/TOB1, the
+#: DVL's, the autopilot's SCALED_PRESSURE2 (its depth sensor) and the Oculus ping and status.
+WATER_TEMPERATURE_C = 15.0
+#: The sonar's endpoints of ``sonarservo vehicle`` are a real Oculus head's: TCP SONAR_PORT
+#: (52100) for data, UDP SONAR_STATUS_PORT (52102) for its status, sent to 127.0.0.1 only.
 
 
 class VirtualVehicle:
@@ -60,6 +64,12 @@ class VirtualVehicle:
         A second autopilot endpoint, UDP 127.0.0.1:PORT, for a ground station (QGroundControl's
         and MAVProxy's default ``udpin`` port 14550); messages are routed between the two, so
         both see everything and both can command. None: no ground-station endpoint.
+    sonar_port : int
+        TCP port on 127.0.0.1 of the simulated Oculus (the link file's sonar port); 0 = a free
+        port. ``sonarservo vehicle`` uses a real head's 52100.
+    sonar_status_port : int or None
+        UDP port on 127.0.0.1 the Oculus sends its status datagram to once a second (a real
+        head broadcasts on 52102); None = no status.
     """
 
     def __init__(self, scenario: str = "paper-calm", run_dir: str | os.PathLike | None = None, *,
@@ -68,7 +78,8 @@ class VirtualVehicle:
                  dvl_hz: float = 5.0, gyro_hz: float = 100.0, step_s: float = 0.01,
                  rho: float = 1000.0, p_atm_bar: float = 1.01325,
                  truth_out: str | os.PathLike | None = None, dvl_format: str = "pd0",
-                 core_port: int = 0, gcs_port: int | None = GCS_PORT) -> None:
+                 core_port: int = 0, gcs_port: int | None = GCS_PORT, sonar_port: int = 0,
+                 sonar_status_port: int | None = None) -> None:
         import tempfile
 
         from core.drivers.mavlink import ManualScaling
@@ -99,9 +110,11 @@ class VirtualVehicle:
         self.gyro_dev = PtyDevice(self.run_dir / "gyro")
         self.depth_dev = PtyDevice(self.run_dir / "depth")
         self.gyro = Dsp3000Device(self.gyro_dev, gyro_hz)
-        self.keller = KellerSlave(self.depth_dev, self._p1_bar, lambda: KELLER_TEMPERATURE_C,
+        self.keller = KellerSlave(self.depth_dev, self._p1_bar, lambda: WATER_TEMPERATURE_C,
                                   echo=keller_echo)
-        self.sonar = OculusServer("127.0.0.1", 0)
+        self.sonar = OculusServer("127.0.0.1", int(sonar_port), status_port=sonar_status_port,
+                                  temperature_c=lambda: WATER_TEMPERATURE_C)
+        self._sonar_rate_hz = 0.0  # the rate the simulator renders at once the head was fired
         if core_port:
             self.mav_port = int(core_port)
         else:
@@ -150,7 +163,7 @@ class VirtualVehicle:
         kw = dict(time=datetime.now(timezone.utc), u=sample.u if sample.valid else 0.0,
                   v=sample.v if sample.valid else 0.0, w=sample.w if sample.valid else 0.0,
                   valid=sample.valid, heading=self.attitude[2], pitch=self.attitude[1],
-                  roll=self.attitude[0], depth=self.depth)
+                  roll=self.attitude[0], depth=self.depth, temperature=WATER_TEMPERATURE_C)
         if self.dvl_format == "pd0":
             from core.protocols.pd0 import build_ensemble, encode_pd0
             data = encode_pd0(build_ensemble(ensemble_number=self._ens, ranges_m=alt, **kw))
@@ -196,7 +209,7 @@ class VirtualVehicle:
         self.gyro.feed(self.rates[2], dt, self.sim_t)
         if self.sim_t + 1e-9 >= self._next_att:
             nu, eta = sim.nu, sim.eta
-            self.mav.publish(*self.attitude, *self.rates, self.depth, KELLER_TEMPERATURE_C,
+            self.mav.publish(*self.attitude, *self.rates, self.depth, WATER_TEMPERATURE_C,
                              u=float(nu[0]), v=float(nu[1]), w=float(nu[2]),
                              north=float(eta[0]), east=float(eta[1]))
             self._next_att += 0.1  # the autopilot's state at 10 Hz (it sends at its own rates)
@@ -217,6 +230,10 @@ class VirtualVehicle:
         elif not self.mav.armed and self.simlink.armed:
             self.simlink.disarm()
         self.simlink.send_tau(self.mav.tau())
+        rate = self.sonar.rate_hz
+        if rate > 0 and rate != self._sonar_rate_hz and hasattr(self.simulator, "set_sonar_rate"):
+            self.simulator.set_sonar_rate(rate)  # render as often as the head was told to ping
+            self._sonar_rate_hz = rate
         self.simlink.advance(self.step_s)
         self.sim_t += self.step_s
         self._handle_samples(self.simlink.poll(), self.step_s)
@@ -309,11 +326,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--truth-out", default=None, help="CSV of the true wall distance, yaw, depth at 10 Hz (scoring)")
     ap.add_argument("--core-port", type=int, default=CORE_PORT,
                     help=f"UDP port on 127.0.0.1 the autopilot sends to for the core (default {CORE_PORT}; 0: a free one)")
+    ap.add_argument("--sonar-port", type=int, default=SONAR_PORT,
+                    help=f"TCP port on 127.0.0.1 of the simulated Oculus (default {SONAR_PORT}, a real head's; 0: a free one)")
+    ap.add_argument("--sonar-status-port", type=int, default=SONAR_STATUS_PORT,
+                    help=f"UDP port on 127.0.0.1 for the Oculus status datagrams (default {SONAR_STATUS_PORT}; 0: none)")
     ap.add_argument("--gcs-port", type=int, default=GCS_PORT,
                     help=f"UDP port on 127.0.0.1 for a ground station beside the core (default {GCS_PORT}, "
                          "QGroundControl's and MAVProxy's; 0: none)")
     a = ap.parse_args(argv)
-    for flag, port in (("--core-port", a.core_port), ("--gcs-port", a.gcs_port)):
+    for flag, port in (("--core-port", a.core_port), ("--gcs-port", a.gcs_port), ("--sonar-port", a.sonar_port),
+                       ("--sonar-status-port", a.sonar_status_port)):
         if not 0 <= port <= 65535:
             print(f"sonarservo vehicle: {flag}: {port} is not a UDP port (0-65535)", file=sys.stderr)
             return 2
@@ -331,14 +353,16 @@ def main(argv: list[str] | None = None) -> int:
         veh = VirtualVehicle(a.scenario, a.run_dir, speed=a.speed, seed=a.seed, keller_echo=a.keller_echo,
                              signing_key=key, signing_key_file=key_file, truth_out=a.truth_out,
                              dvl_format=a.dvl_format, core_port=a.core_port,
-                             gcs_port=a.gcs_port or None)
+                             gcs_port=a.gcs_port or None, sonar_port=a.sonar_port,
+                             sonar_status_port=a.sonar_status_port or None)
     except (ValueError, OSError) as e:
         print(f"sonarservo vehicle: {e}", file=sys.stderr)
         return 2
     out = veh.write_linkfile(a.link_out)
     gcs = f", ground station udpin:127.0.0.1:{veh.gcs_port}" if veh.gcs_port else ""
+    status = f", status to udp 127.0.0.1:{veh.sonar.status_addr[1]}" if veh.sonar.status_addr else ""
     print(f"sonarservo vehicle: scenario {veh.scenario.name}, link file {out}, autopilot to the core "
-          f"at udpin:127.0.0.1:{veh.mav_port}{gcs}", flush=True)
+          f"at udpin:127.0.0.1:{veh.mav_port}{gcs}, Oculus at tcp 127.0.0.1:{veh.sonar.port}{status}", flush=True)
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: (stop.set(), veh._stop.set()))
