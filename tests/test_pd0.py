@@ -278,3 +278,62 @@ def test_three_beam_solution_is_valid_with_altitude_from_three_ranges(data_dir):
     s = to_dvl_sample(e, 0.0)
     assert s.valid and s.altitude == pytest.approx((70.88 + 71.35 + 64.03) / 3)
     assert math.hypot(s.u, s.v, s.w) == pytest.approx(math.hypot(0.018, 0.304, 0.419))
+
+
+# ------------------------------------------------------------------ what dolfyn reads
+def _dolfyn():
+    """dolfyn 1.3.0, the newest on PyPI, installs but does not import with numpy 2 / scipy 1.14
+    (it names np.RankWarning, np.NaN and scipy.integrate.cumtrapz, all removed), so it is no test
+    extra; with those names given back by hand it still fails on these files (a day out of range
+    in adcp_auv_51's clock, an IndexError on NE051400 and ND161646). Where it imports, this runs."""
+    try:
+        import dolfyn
+    except (ImportError, AttributeError) as e:
+        pytest.skip(f"dolfyn does not import with numpy {np.__version__} ({type(e).__name__}: {e})")
+    return dolfyn
+
+
+@pytest.mark.parametrize("name", ["adcp_auv_51.pd0", "NE051400.PD0", "ND072022.PD0"])
+def test_attitude_std_adc_and_cell_ranges_match_dolfyn_on_every_ensemble(data_dir, name):
+    import warnings
+    dolfyn = _dolfyn()
+    from core.protocols.pd0 import Pd0Stream
+    path = data_dir / "dvl" / name
+    ours = [e for e in Pd0Stream().feed(path.read_bytes()) if e.variable is not None]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        ds = dolfyn.read(str(path))
+    n = ds.sizes["time"]
+    assert len(ours) == n
+    np.testing.assert_array_equal([e.variable.heading_std_deg for e in ours], ds["heading_std"].values)
+    np.testing.assert_allclose([np.degrees(e.variable.pitch_std) for e in ours], ds["pitch_std"].values, atol=1e-5)
+    np.testing.assert_allclose([np.degrees(e.variable.roll_std) for e in ours], ds["roll_std"].values, atol=1e-5)
+    adc = np.array([e.variable.adc for e in ours]).T  # (8, n) like dolfyn's
+    np.testing.assert_array_equal(adc.astype(np.int8), ds["adc"].values.astype(np.int8))  # it reads them as int8
+    np.testing.assert_allclose(ours[0].fixed.cell_ranges, ds["range"].values, atol=1e-6)
+    assert ours[0].fixed.cell_ranges.shape == (ours[0].fixed.n_cells,)
+
+
+def test_std_and_adc_round_trip_through_the_encoder(data_dir):
+    from core.protocols.pd0 import ADC_CHANNELS, Pd0Stream, encode_pd0
+    e = next(x for x in Pd0Stream().feed((data_dir / "dvl" / "NE051400.PD0").read_bytes()) if x.variable)
+    back = decode_pd0(encode_pd0(e))
+    v, w = e.variable, back.variable
+    assert (w.heading_std_deg, w.pitch_std_ddeg, w.roll_std_ddeg, w.adc, w.pre_ping_wait) == \
+        (v.heading_std_deg, v.pitch_std_ddeg, v.roll_std_ddeg, v.adc, v.pre_ping_wait)
+    assert len(ADC_CHANNELS) == len(v.adc) == 8
+
+
+def test_std_adc_and_cell_ranges_read_from_the_bytes_the_offset_table_points_at(data_dir):
+    import struct as st
+    data = (data_dir / "dvl" / "adcp_auv_51.pd0").read_bytes()
+    e = decode_pd0(data)
+    n_types = data[5]
+    offsets = st.unpack_from(f"<{n_types}H", data, 6)
+    vl = next(o for o in offsets if st.unpack_from("<H", data, o)[0] == 0x0080)
+    v = e.variable
+    assert (v.heading_std_deg, v.pitch_std_ddeg, v.roll_std_ddeg) == tuple(data[vl + 31:vl + 34])
+    assert v.adc == tuple(data[vl + 34:vl + 42]) and v.pre_ping_wait == tuple(data[vl + 28:vl + 31])
+    assert v.pitch_std == pytest.approx(np.radians(data[vl + 32] / 10.0))
+    # OOI's reference: bin 1 at 117 cm, 50 cm cells, 8 cells -> centres 1.17 .. 4.67 m
+    np.testing.assert_allclose(e.fixed.cell_ranges, 1.17 + 0.5 * np.arange(8))

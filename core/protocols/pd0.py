@@ -148,6 +148,18 @@ class Pd0FixedLeader:
         """EA heading alignment, rad."""
         return _cdeg_to_rad(self.heading_alignment_cdeg)
 
+    @property
+    def cell_ranges(self) -> np.ndarray:
+        """Distance to the middle of each depth cell, m, shape (n_cells,): bin 1's distance
+        plus a cell length per cell (as RDI's tools and dolfyn give the profile's range)."""
+        return self.bin1_distance + np.arange(self.n_cells) * self.cell_length
+
+
+#: What the variable leader's eight ADC bytes (offset 34) measure, in order (raw counts; the
+#: conversion depends on the instrument's electronics).
+ADC_CHANNELS = ("transmit current", "transmit voltage", "ambient temperature", "pressure +",
+                "pressure -", "attitude temperature", "attitude", "contamination sensor")
+
 
 @dataclass(frozen=True, slots=True)
 class Pd0VariableLeader:
@@ -172,6 +184,34 @@ class Pd0VariableLeader:
     pressure_variance_dapa: int | None = None
     y2k_rtc: tuple[int, int, int, int, int, int, int, int] | None = None  # CC YY MM DD hh mm ss 1/100
     length: int = 65
+    pre_ping_wait: tuple[int, int, int] | None = None  # min, s, 1/100 s (offset 28)
+    heading_std_deg: int | None = None   # offset 31, 1 deg
+    pitch_std_ddeg: int | None = None    # offset 32, 0.1 deg
+    roll_std_ddeg: int | None = None     # offset 33, 0.1 deg
+    adc: tuple[int, ...] | None = None   # offset 34, 8 x u8 raw counts, ADC_CHANNELS
+
+    @property
+    def heading_std(self) -> float:
+        """Standard deviation of the heading over the ensemble, rad (1 deg on the wire)."""
+        return float("nan") if self.heading_std_deg is None else math.radians(self.heading_std_deg)
+
+    @property
+    def pitch_std(self) -> float:
+        """Standard deviation of the pitch, rad (0.1 deg on the wire)."""
+        return float("nan") if self.pitch_std_ddeg is None else math.radians(self.pitch_std_ddeg / 10.0)
+
+    @property
+    def roll_std(self) -> float:
+        """Standard deviation of the roll, rad (0.1 deg on the wire)."""
+        return float("nan") if self.roll_std_ddeg is None else math.radians(self.roll_std_ddeg / 10.0)
+
+    @property
+    def pre_ping_wait_s(self) -> float:
+        """Minimum pre-ping wait, s."""
+        if self.pre_ping_wait is None:
+            return float("nan")
+        m, sec, hs = self.pre_ping_wait
+        return 60.0 * m + sec + hs / 100.0
 
     @property
     def heading(self) -> float:
@@ -343,8 +383,11 @@ def _decode_variable(rec: memoryview, base: int) -> Pd0VariableLeader:
     pres = u("<I", rec, 48)[0] if n >= 52 else None
     pvar = u("<I", rec, 52)[0] if n >= 56 else None
     y2k = tuple(rec[57:65]) if n >= 65 else None
+    mpt = tuple(rec[28:31]) if n >= 31 else None
+    hs, ps, rs = (rec[31], rec[32], rec[33]) if n >= 34 else (None, None, None)
+    adc = tuple(rec[34:42]) if n >= 42 else None
     return Pd0VariableLeader(ens, rtc, bit, sos, depth, hdg, pitch, roll, sal, temp,
-                             err, pres, pvar, y2k, n)
+                             err, pres, pvar, y2k, n, mpt, hs, ps, rs, adc)
 
 
 def _decode_bottom(rec: memoryview, base: int) -> Pd0BottomTrack:
@@ -728,6 +771,11 @@ def _encode_variable(v: Pd0VariableLeader) -> bytes:
     b[11] = (v.ensemble_number >> 16) & 0xFF
     struct.pack_into("<HHHHhhHh", b, 12, v.bit_result, v.speed_of_sound_m_s, v.depth_dm,
                      v.heading_cdeg, v.pitch_cdeg, v.roll_cdeg, v.salinity_ppt, v.temperature_cdegc)
+    if v.pre_ping_wait is not None:
+        b[28:31] = bytes(v.pre_ping_wait)
+    b[31:34] = bytes(x or 0 for x in (v.heading_std_deg, v.pitch_std_ddeg, v.roll_std_ddeg))
+    if v.adc is not None:
+        b[34:42] = bytes(v.adc)
     struct.pack_into("<IxxII", b, 42, v.error_status or 0, v.pressure_dapa or 0,
                      v.pressure_variance_dapa or 0)
     if v.y2k_rtc is not None:
