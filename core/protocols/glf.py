@@ -426,6 +426,11 @@ def read_glf_status(path: str | Path | BinaryIO) -> list[tuple[float, int, GlfSt
 #: unknown or encrypted compression, a member cut short).
 _ZIP_ERRORS = (zipfile.BadZipFile, zipfile.LargeZipFile, EOFError, OSError, ValueError, NotImplementedError,
                RuntimeError, zlib.error, struct.error, UnicodeDecodeError)
+try:  # zipfile-isal (pytritech's) swaps isal in for zlib inside zipfile once imported: its error means the same
+    from isal.isal_zlib import error as _IsalError
+    _ZIP_ERRORS += (_IsalError,)
+except ImportError:  # pragma: no cover - isal not installed
+    pass
 
 
 def _zip_problem(e: BaseException) -> str:
