@@ -361,25 +361,25 @@ async def test_stop_jumps_commands_queued_behind_a_frozen_core(tmp_path):
 
 
 @run_async
-async def test_a_start_inside_the_standoff_shows_too_near_then_servoing_from_a_real_core(tmp_path):
-    """A core whose vehicle starts 0.6 m from the wall: the mode bar shows TOO NEAR with the
-    core's reason, bold on orange (a mode to act on), the alerts pane the core's alert; the
-    estimate panel's 1-sigma is the core's own var_x; backed off, SERVOING."""
+async def test_a_start_inside_the_standoff_shows_too_near_until_the_operator_sets_x_d(tmp_path):
+    """A core whose vehicle starts 0.6 m from the wall with x_d at the 1 m standoff (so it stays
+    TOO NEAR: it leaves at 1.2 m): the mode bar shows TOO NEAR with the core's reason, bold on
+    orange (a mode to act on), the alerts pane the core's alert; the estimate panel's 1-sigma
+    is the core's own var_x. The operator types x_d 2.5: backed off, SERVOING."""
     import math
 
     from console.widgets.panels import ACT_MODES, MODE_STYLES, EstimatePanel
     from sim.scenario import PAPER_CALM
     scenario = tmp_path / "too_near.toml"
-    scenario.write_text(PAPER_CALM.replace("x = 4.0", "x = 0.6").replace("psi_deg = 25.0", "psi_deg = 0.0"))
+    scenario.write_text(PAPER_CALM.replace("x = 4.0", "x = 0.6").replace("psi_deg = 25.0", "psi_deg = 0.0")
+                        .replace("x_d = 2.5", "x_d = 1.0"))
     proc, addr = start_core_process(str(scenario), speed=2.0, arm=True, seed=1, log_path=tmp_path / "core.log")
     app = _app(addr)
     main = app.main_screen
     try:
         async with app.run_test(size=SIZE) as pilot:
             bar = app.query_one(ModeBar)
-            assert await _until(pilot, lambda: (main.telemetry or {}).get("mode") == "TOO NEAR", 120), \
-                (main.telemetry or {}).get("mode")
-            await pilot.pause()
+            assert await _until(pilot, lambda: bar.text.plain.startswith(" TOO NEAR "), 120), bar.text.plain
             tel, plain = main.telemetry, bar.text.plain
             assert plain.startswith(" TOO NEAR ") and tel["mode_reason"][:30] in plain
             spans = {plain[s.start:s.end].strip(): str(s.style) for s in bar.text.spans}
@@ -389,8 +389,10 @@ async def test_a_start_inside_the_standoff_shows_too_near_then_servoing_from_a_r
             assert await _until(pilot, lambda: any("WARNING TOO NEAR: " in ln.text for ln in alerts.lines), 5)
             e = main.telemetry["estimate"]
             assert f"1\u03c3 {100 * math.sqrt(e['var_x']):.1f} cm" in app.query_one(EstimatePanel).text.plain
-            assert await _until(pilot, lambda: (main.telemetry or {}).get("mode") == "SERVOING", 120)
-            assert bar.text.plain.startswith(" SERVOING  backed off to ")
+            assert main.selected == 0 and PARAMS[0].key == "x_d"
+            await type_value(pilot, "2.5")
+            assert await _until(pilot, lambda: bar.text.plain.startswith(" SERVOING  backed off to "), 60), \
+                bar.text.plain
             await app.action_quit()
     finally:
         _stop(proc)
