@@ -39,3 +39,25 @@ def true_wall_state(eta, nu, wall: Any, lever_arm=SONAR_LEVER_ARM
     dist = nn * (wall.point[0] - psn) + ne * (wall.point[1] - pse)
     along = -ne * vn + nn * ve                 # along = z x n = (-sin a, cos a)
     return float(dist), wrap(float(eta[5]) - a), float(eta[2]), float(along)
+
+
+def sonar_xy(eta) -> np.ndarray:
+    """The sonar's NED (north, east) position for the pose ``eta`` (6,), m."""
+    eta = np.asarray(eta[:6], dtype=float)
+    return eta[0:2] + (J1(*eta[3:6]) @ np.asarray(SONAR_LEVER_ARM, dtype=float))[:2]
+
+
+def followed_wall(world: Any, eta) -> Any:
+    """The wall a run is scored against: the only one, else the one the sonar faces most
+    squarely from its water side (so a tank's truth follows the vehicle round a corner)."""
+    walls = world.walls
+    if len(walls) == 1:
+        return walls[0]
+    return world.facing_wall(sonar_xy(eta), float(eta[5])) or walls[0]
+
+
+def truth_of(simulator: Any) -> dict:
+    """The console's truth column: ``{x, psi_deg, z, ydot}`` against :func:`followed_wall`."""
+    wall = followed_wall(simulator.world, simulator.eta)
+    x, psi, z, ydot = true_wall_state(simulator.eta, simulator.nu, wall)
+    return {"x": x, "psi_deg": math.degrees(psi), "z": z, "ydot": ydot}
