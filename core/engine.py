@@ -498,10 +498,12 @@ class Engine:
         else:
             self.fixes_rejected += 1
         if self.recorder is not None:
-            # the record keeps the first returns the fit saw (telemetry does not: frames do)
-            self.recorder.write("fix", fix.t, {**self._fix_dict(fix),
-                                               "points": np.round(fix.points.astype(np.float64), 4),
-                                               "points_inlier": fix.inlier_mask})
+            # the record keeps the first returns the fit saw (telemetry does not: frames do);
+            # an MCAP recorder takes the fix itself and builds the record off the loop thread
+            if hasattr(self.recorder, "write_fix"):
+                self.recorder.write_fix(fix, self.fix_record)
+            else:
+                self.recorder.write("fix", fix.t, self.fix_record(fix))
 
     def _watch_consistency(self, fix: WallFix) -> None:
         """The consistency monitor takes every fix judged on its innovation; an alert when
@@ -980,6 +982,13 @@ class Engine:
                             "angle_deg": _f(math.degrees(ln.angle)),
                             "corner": [_f(ln.corner[0]), _f(ln.corner[1])],
                             "corner_s": _f(ln.corner_s)} for ln in fix.others]}
+
+    @classmethod
+    def fix_record(cls, fix: WallFix) -> dict:
+        """The recorder's ``fix`` record: the telemetry fields and the first returns (m, 4
+        decimals) with their inlier flags."""
+        return {**cls._fix_dict(fix), "points": np.round(fix.points.astype(np.float64), 4),
+                "points_inlier": fix.inlier_mask}
 
     def telemetry(self) -> dict:
         """JSON-able snapshot of the engine (schema in docs/ARCHITECTURE.md and the module docstring)."""

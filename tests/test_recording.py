@@ -55,7 +55,7 @@ def test_recording_keeps_every_input_output_and_the_configuration(recorded):
     (arm,) = [d for t, _, _, d in msgs if t == "/sonarservo/journal/command"]
     assert arm["command"] == {"op": "arm"} and arm["ack"]["ok"] is True
     img = next(d for t, _, _, d in msgs if t == "/sonarservo/sonar/image")
-    assert img["encoding"] == "mono8" and img["step"] == img["width"]
+    assert img["format"] == "png"
     assert summ.statistics.message_count == len(msgs)
 
 
@@ -69,16 +69,16 @@ def test_every_message_validates_against_its_schema_and_foxglove_definitions(rec
     for topic, sch, _, d in msgs:
         validators[sch.id].validate(d)
     names = {sch.name for _, sch, _, _ in msgs}
-    assert {"foxglove.RawImage", "foxglove.Log", "foxglove.SceneUpdate", "foxglove.FrameTransform"} <= names
+    assert {"foxglove.CompressedImage", "foxglove.Log", "foxglove.SceneUpdate", "foxglove.FrameTransform"} <= names
     # Foxglove's own definitions: the SDK's field list is our schema's, and the messages build its objects
-    for name in ("RawImage", "Log"):
+    for name in ("CompressedImage", "Log"):
         schema = json.loads(next(s.data for s in summ.schemas.values() if s.name == f"foxglove.{name}"))
         sdk_fields = re.findall(r":param (\w+):", getattr(fm, name).__doc__)
         assert sorted(schema["properties"]) == sorted(sdk_fields)
     import base64
     for topic, sch, _, d in msgs:
-        if sch.name == "foxglove.RawImage":
-            fm.RawImage(**{**d, "timestamp": fm.Timestamp(**d["timestamp"]), "data": base64.b64decode(d["data"])})
+        if sch.name == "foxglove.CompressedImage":
+            fm.CompressedImage(**{**d, "timestamp": fm.Timestamp(**d["timestamp"]), "data": base64.b64decode(d["data"])})
         elif sch.name == "foxglove.Log":
             levels = {lv.value: lv for lv in (fm.LogLevel.Unknown, fm.LogLevel.Debug, fm.LogLevel.Info,
                                               fm.LogLevel.Warning, fm.LogLevel.Error, fm.LogLevel.Fatal)}

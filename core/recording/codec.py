@@ -2,7 +2,7 @@
 
 Floats go out as Python's shortest repr (``json``), which reads back to the same bits; NaN
 and inf go out as null and a null in a float field reads back as NaN (inf is never a
-valid sample value). The sonar image goes out as a ``foxglove.RawImage`` (mono8, base64).
+valid sample value). The sonar image goes out as a ``foxglove.CompressedImage`` (PNG, lossless, base64).
 """
 from __future__ import annotations
 
@@ -48,11 +48,16 @@ def stamp(ns: int) -> dict:
 
 
 def image_message(fr: M.SonarFrame, ns: int) -> dict:
-    """``foxglove.RawImage`` of a frame's 8-bit image (rows = range bins, columns = beams)."""
-    img = np.ascontiguousarray(fr.image, dtype=np.uint8)
-    h, w = img.shape
-    return {"timestamp": stamp(ns), "frame_id": "sonar_image", "width": int(w), "height": int(h),
-            "encoding": "mono8", "step": int(w), "data": base64.b64encode(img.data).decode("ascii")}
+    """``foxglove.CompressedImage`` of a frame's 8-bit image as PNG (lossless: the replay
+    gets the same bytes; rows = range bins, columns = beams). OpenCV's encoder runs without
+    the GIL, so the loop thread is not held up while a 3000 x 256 frame is encoded."""
+    import cv2
+    ok, png = cv2.imencode(".png", np.ascontiguousarray(fr.image, dtype=np.uint8),
+                           [cv2.IMWRITE_PNG_COMPRESSION, 1])
+    if not ok:
+        raise ValueError("PNG encoding of the sonar image failed")
+    return {"timestamp": stamp(ns), "frame_id": "sonar_image", "format": "png",
+            "data": base64.b64encode(png.tobytes()).decode("ascii")}
 
 
 def _f(v: Any) -> float:
@@ -67,14 +72,13 @@ def sample_from_json(name: str, d: dict) -> Any:
 
 
 def frame_from_json(d: dict, image: dict) -> M.SonarFrame:
-    """The frame from its axes and its ``foxglove.RawImage``."""
-    if image.get("encoding") != "mono8":
-        raise ValueError(f"sonar image encoding {image.get('encoding')!r}: expected mono8")
-    h, w = int(image["height"]), int(image["width"])
-    if (h, w) != (d["n_bins"], d["n_beams"]):
-        raise ValueError(f"sonar image {h} x {w} does not match the frame's {d['n_bins']} x {d['n_beams']}")
-    data = np.frombuffer(base64.b64decode(image["data"]), dtype=np.uint8)
-    img = data.reshape(h, int(image["step"]))[:, :w]
+    """The frame from its axes and its ``foxglove.CompressedImage`` (PNG)."""
+    import cv2
+    if image.get("format") != "png":
+        raise ValueError(f"sonar image format {image.get('format')!r}: expected png")
+    img = cv2.imdecode(np.frombuffer(base64.b64decode(image["data"]), np.uint8), cv2.IMREAD_UNCHANGED)
+    if img is None or img.dtype != np.uint8 or img.shape != (d["n_bins"], d["n_beams"]):
+        raise ValueError(f"sonar image does not decode to the frame's {d['n_bins']} x {d['n_beams']} 8-bit image")
     truth = None if d.get("truth") is None else M.WallTruth(_f(d["truth"]["x"]), _f(d["truth"]["psi"]))
     return M.SonarFrame(t=_f(d["t"]), image=img, bearings=np.array([_f(b) for b in d["bearings"]]),
                         range_start=_f(d["range_start"]), bin_m=_f(d["bin_m"]), truth=truth,

@@ -1,8 +1,8 @@
 """The topics of a trial recording and their JSON schemas.
 
 Every message is JSON (``message_encoding`` "json") on a channel with a JSON Schema
-(``encoding`` "jsonschema"). Foxglove's own schemas where one fits -- ``foxglove.RawImage``
-for the sonar image, ``foxglove.Log`` for modes, alerts and commands,
+(``encoding`` "jsonschema"). Foxglove's own schemas where one fits -- ``foxglove.CompressedImage``
+(PNG, lossless) for the sonar image, ``foxglove.Log`` for modes, alerts and commands,
 ``foxglove.SceneUpdate`` for the fitted line and its returns, ``foxglove.FrameTransform``
 for the view -- so the file opens in Foxglove as it is (the Log, SceneUpdate and
 FrameTransform schemas are :mod:`core.export`'s, their one home); ``sonarservo.*`` schemas
@@ -20,8 +20,8 @@ topic                          schema                what
                                                      attitude, depth, autopilot, autopilot_text)
 /sonarservo/in/sonar           sonarservo.SonarFrame a frame's axes (bearings, range_start,
                                                      bin_m); its image is the message before
-/sonarservo/sonar/image        foxglove.RawImage     the frame's 8-bit image (mono8, rows =
-                                                     range bins, columns = beams)
+/sonarservo/sonar/image        foxglove.Compressed-  the frame's 8-bit image (PNG, rows =
+                               Image                 range bins, columns = beams)
 /sonarservo/in/health          sonarservo.Health     the links' health when a flag changes
 /sonarservo/tick               sonarservo.Tick       estimate, tau, errors, mode per tick
 /sonarservo/fix                sonarservo.Fix        every fix, its points and reason
@@ -52,15 +52,12 @@ SAMPLE_TOPICS = {"DvlSample": "dvl", "GyroSample": "gyro", "AttitudeSample": "at
                  "DepthSample": "depth", "SonarFrame": "sonar", "AutopilotState": "autopilot",
                  "AutopilotText": "autopilot_text"}
 
-RAW_IMAGE_SCHEMA = _obj("foxglove.RawImage", {
+IMAGE_SCHEMA = _obj("foxglove.CompressedImage", {
     "timestamp": _TIME,
     "frame_id": {"type": "string"},
-    "width": {"type": "integer", "minimum": 0, "maximum": 4294967295},
-    "height": {"type": "integer", "minimum": 0, "maximum": 4294967295},
-    "encoding": {"type": "string"},
-    "step": {"type": "integer", "minimum": 0, "maximum": 4294967295},
     "data": {"type": "string", "contentEncoding": "base64"},
-}, desc="A raw image")
+    "format": {"type": "string"},
+}, desc="A compressed image")
 
 _NUM = {"type": ["number", "null"]}
 _BOOL = {"type": "boolean"}
@@ -123,5 +120,5 @@ def journal_schema(kind: str) -> dict:
 
 
 __all__ = ["CONFIG_SCHEMA", "FIX_SCHEMA", "FRAME_TRANSFORM_SCHEMA", "HEALTH_SCHEMA", "LOG_SCHEMA",
-           "POLL_SCHEMA", "RAW_IMAGE_SCHEMA", "RECORDER_SCHEMA", "SAMPLE_SCHEMAS",
+           "POLL_SCHEMA", "IMAGE_SCHEMA", "RECORDER_SCHEMA", "SAMPLE_SCHEMAS",
            "SCENE_UPDATE_SCHEMA", "TICK_SCHEMA", "journal_schema"]

@@ -14,7 +14,7 @@ counts show in the link health as device ``recorder`` (``decode_errors`` = items
 ``detail`` = file, size, drops): the console's link panel shows them.
 
 Crash-safe: the chunk in progress is closed and handed to the operating system at least every
-``flush_s`` (0.5 s) of wall time, so a core killed with SIGKILL leaves a file whose complete
+``flush_s`` (0.5 s, checked every ``BATCH_S`` 0.1 s) of wall time, so a core killed with SIGKILL leaves a file whose complete
 chunks the official reader reads (a stream read: the file has no summary or footer;
 :mod:`core.recording.reader`) with at most ``flush_s`` plus the queue's backlog lost.
 A clean :meth:`close` writes the summary and footer (an indexed, seekable file).
@@ -38,6 +38,7 @@ from core.recording import codec
 from core.recording import schemas as S
 
 FLUSH_S = 0.5
+BATCH_S = 0.1   # the writer thread wakes this often and writes what is queued
 MAX_PENDING_FRAMES = 8
 MAX_PENDING = 200_000
 _STOP = object()
@@ -121,6 +122,10 @@ class McapRecorder:
             if ack.get("ok") and ack.get("op") in ("set", "revert", "save_defaults"):
                 self._put(("config", t, {"reason": f"command {ack.get('op')}",
                                          "params": self._engine._params_dict()}))
+
+    def write_fix(self, fix: Any, to_record: Any) -> None:
+        """A wall fix (frozen): ``to_record(fix)`` builds its record in the writer thread."""
+        self._put(("fix", fix, to_record))
 
     def inputs(self, t: float, samples: list, armed: bool) -> None:
         """One poll's samples, as received (the tap calls it)."""
@@ -225,15 +230,19 @@ class McapRecorder:
         from core import export as X
         last_status = time.monotonic()
         tf_done = False
-        while True:
-            timeout = max(0.0, self.flush_s - (time.monotonic() - self._last_flush))
-            try:
-                item = self._q.get(timeout=timeout)
-            except queue.Empty:
-                item = None
-            if item is _STOP:
-                break
-            if item is not None:
+        stop = False
+        while not stop:
+            # wake every BATCH_S and drain: a thread woken per item would take the GIL from
+            # the loop thread some 150 times a second
+            time.sleep(BATCH_S)
+            while True:
+                try:
+                    item = self._q.get_nowait()
+                except queue.Empty:
+                    break
+                if item is _STOP:
+                    stop = True
+                    break
                 self._pending -= 1
                 try:
                     if not tf_done:
@@ -269,7 +278,7 @@ class McapRecorder:
                 name = type(s).__name__
                 if name == "SonarFrame":
                     ns = max(0, int(round(s.t * 1e9)))
-                    self._msg(S.IMAGE_TOPIC, S.RAW_IMAGE_SCHEMA, s.t, codec.image_message(s, ns))
+                    self._msg(S.IMAGE_TOPIC, S.IMAGE_SCHEMA, s.t, codec.image_message(s, ns))
                     self._msg(S.SONAR_TOPIC, S.SAMPLE_SCHEMAS[name], s.t, codec.frame_to_json(s))
                     self.frames += 1
                     self._pending_frames -= 1
@@ -279,6 +288,9 @@ class McapRecorder:
         elif what == "health":
             _, t, health = item
             self._msg(S.HEALTH_TOPIC, S.HEALTH_SCHEMA, t, codec.health_to_json(health))
+        elif what == "fix":
+            _, fix, to_record = item
+            self._handle(("rec", "fix", fix.t, to_record(fix)), X)
         elif what == "config":
             _, t, payload = item
             self._msg(S.CONFIG_TOPIC, S.CONFIG_SCHEMA, t, jsonable(payload))
