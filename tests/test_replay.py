@@ -25,6 +25,7 @@ def inputs(tmp_path_factory):
 def test_replay_with_unchanged_parameters_reproduces_fixes_estimates_and_tau_bit_for_bit(inputs):
     _, inp = inputs
     rep = replay(inp)
+    assert rep["frames_dropped"] == 0       # a lockstep run waits for the writer, never drops
     assert rep["exact"] and rep["ticks"] == 600 and rep["ticks_mode_differs"] == 0
     rec, rp = rep["series"]["recorded"], rep["series"]["replayed"]
     assert [r["tau"] for r in rec] == [r["tau"] for r in rp]

@@ -16,12 +16,13 @@ from pathlib import Path
 from typing import Any
 
 
-def open_recorder(path: str | Path, **kwargs: Any) -> Any:
+def open_recorder(path: str | Path, lossless: bool = False) -> Any:
     """The recorder for ``path`` by its extension: ``.mcap`` an MCAP trial recording
     (:class:`core.recording.writer.McapRecorder`), anything else (``.jsonl``, ``-``) the
-    JSON-lines debugging dump (:class:`core.recorder.Recorder`)."""
+    JSON-lines debugging dump (:class:`core.recorder.Recorder`). ``lossless``: an MCAP
+    recorder waits for room rather than drop a frame (lockstep runs: no deadline)."""
     if str(path).lower().endswith(".mcap"):
         from core.recording.writer import McapRecorder
-        return McapRecorder(path, **kwargs)
+        return McapRecorder(path, lossless=lossless)
     from core.recorder import Recorder
     return Recorder(path)

@@ -73,7 +73,7 @@ def import_oculus(files: list[str], out: str, rate_hz: float = 2.0, values: dict
         raise ValueError(f"--rate: {rate_hz} must be > 0 Hz")
     frames = oculus_frames(files, rate_hz)
     link = PingLink(frames)
-    rec = McapRecorder(out)
+    rec = McapRecorder(out, lossless=True)
     try:
         eng = Engine(rec.tap(link), recorder=rec)
         rec.attach(eng, {"import": "oculus", "files": [str(f) for f in files], "rate_hz": rate_hz})

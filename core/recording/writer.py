@@ -67,10 +67,13 @@ class McapRecorder:
         Queue bounds (module docstring).
     flush_s : float
         Longest wall time between chunk flushes, s.
+    lossless : bool
+        Wait for room instead of dropping a frame: for lockstep runs and imports only, whose
+        loop has no deadline (``sonarservo run``); a real-time core drops and counts.
     """
 
     def __init__(self, path: str | Path, frame_every: int = 1, max_pending_frames: int = MAX_PENDING_FRAMES,
-                 max_pending: int = MAX_PENDING, flush_s: float = FLUSH_S) -> None:
+                 max_pending: int = MAX_PENDING, flush_s: float = FLUSH_S, lossless: bool = False) -> None:
         from mcap.writer import CompressionType, Writer
         self.path = str(path)
         if int(frame_every) < 0:
@@ -80,6 +83,7 @@ class McapRecorder:
         except OSError as exc:
             raise ValueError(f"--record: cannot open {self.path!r} for writing: {exc}") from None
         self.frame_every = int(frame_every)
+        self.lossless = bool(lossless)
         self.max_pending_frames, self.max_pending, self.flush_s = max_pending_frames, max_pending, flush_s
         # lz4: fast enough for a 768 kB frame every 0.5 s in the writer thread
         self._w = Writer(self._fh, chunk_size=8 << 20, compression=CompressionType.LZ4)
@@ -142,6 +146,8 @@ class McapRecorder:
                     if self.frame_every == 0 or (self._frame_n - 1) % self.frame_every:
                         skipped += 1
                         continue
+                    while self.lossless and self._pending_frames >= self.max_pending_frames:
+                        time.sleep(0.002)  # no deadline to keep (lockstep): wait for the writer
                     if self._pending_frames >= self.max_pending_frames:
                         dropped += 1
                         self.frames_dropped += 1
@@ -277,11 +283,13 @@ class McapRecorder:
             for s in samples:
                 name = type(s).__name__
                 if name == "SonarFrame":
-                    ns = max(0, int(round(s.t * 1e9)))
-                    self._msg(S.IMAGE_TOPIC, S.IMAGE_SCHEMA, s.t, codec.image_message(s, ns))
-                    self._msg(S.SONAR_TOPIC, S.SAMPLE_SCHEMAS[name], s.t, codec.frame_to_json(s))
-                    self.frames += 1
-                    self._pending_frames -= 1
+                    try:
+                        ns = max(0, int(round(s.t * 1e9)))
+                        self._msg(S.IMAGE_TOPIC, S.IMAGE_SCHEMA, s.t, codec.image_message(s, ns))
+                        self._msg(S.SONAR_TOPIC, S.SAMPLE_SCHEMAS[name], s.t, codec.frame_to_json(s))
+                        self.frames += 1
+                    finally:  # a frame that failed frees its place too (a lossless loop waits on it)
+                        self._pending_frames -= 1
                 else:
                     self._msg(f"{S.INPUT}/{S.SAMPLE_TOPICS[name]}", S.SAMPLE_SCHEMAS[name], s.t,
                               codec.sample_to_json(s))

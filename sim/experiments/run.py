@@ -176,7 +176,7 @@ def _run(scenario: Any, seed: int | None, duration: float | None, record: str | 
         x, psi, z, _ = true_wall_state(simulator.eta, simulator.nu, wall_of(simulator.eta))
         return {"x": x, "psi_deg": math.degrees(psi), "z": z}
 
-    rec = _RunRecorder([open_recorder(p) for p in (record, extra_record) if p]) if record or extra_record else None
+    rec = _RunRecorder([open_recorder(p, lossless=True) for p in (record, extra_record) if p]) if record or extra_record else None
     engine = Engine(rec.tap(link) if rec is not None else link, cfg, truth=truth, recorder=rec)
     if rec is not None:
         rec.attach(engine, _scenario_source(sc, seed))
