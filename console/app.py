@@ -4,6 +4,7 @@
 
     sonarservo console [--scenario NAME|FILE] [--link LINK.toml] [--connect ADDRESS]
                        [--authkey-file F] [--speed S] [--no-arm] [--seed N]
+                       [--record PATH] [--record-frames N]
 
 Without ``--connect`` it first starts an embedded core (``sonarservo core`` in a process of
 its own, :func:`core.server.start_core_process`) on the simulator (scenario ``paper-calm``,
@@ -34,6 +35,7 @@ from textual.binding import Binding
 from textual.worker import Worker, get_current_worker
 
 from core.channel import ChannelError, CommandTimeout, CoreClient, read_authkey
+from core.validate import frame_every
 from console.commands import CommandQueue
 from console.main_screen import STEP_TEST_HOLD_S, STEP_TEST_SIZES, MainScreen
 from console.messages import CommandAnswered, CoreExited, CoreLost, FrameReceived, TelemetryReceived
@@ -174,8 +176,11 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--speed", type=float, default=1.0, help="simulated seconds per wall second")
     p.add_argument("--seed", type=int, default=None, help="simulator seed")
     p.add_argument("--no-arm", action="store_true", help="do not arm the simulated vehicle at start")
-    p.add_argument("--record", metavar="PATH", help="the embedded core records the session (JSON "
-                   "lines; `sonarservo export PATH OUT.mcap` for Foxglove)")
+    p.add_argument("--record", metavar="PATH", help="the embedded core records the session: PATH.mcap "
+                   "the MCAP trial recording (docs/RECORDINGS.md), any other name JSON lines")
+    p.add_argument("--record-frames", metavar="N", default=None,
+                   help="the embedded core's MCAP recordings keep every Nth sonar frame (default 1 = "
+                        "every frame, which replay needs; 0 = none)")
     return p
 
 
@@ -186,9 +191,15 @@ def main(argv: list[str] | None = None) -> int:
         print(f"sonarservo console: {msg}", file=sys.stderr)
         return 2
 
-    if args.connect and (args.scenario or args.link or args.record):
-        return fail("--connect attaches to a running core: no --scenario/--link/--record with it "
-                    "(record with `sonarservo core --record`)")
+    if args.connect and (args.scenario or args.link or args.record or args.record_frames is not None):
+        return fail("--connect attaches to a running core: no --scenario/--link/--record/--record-frames "
+                    "with it (record with `sonarservo core --record`)")
+    extra = ["--record", args.record] if args.record else []
+    if args.record_frames is not None:
+        try:
+            extra += ["--record-frames", str(frame_every("--record-frames", args.record_frames))]
+        except ValueError as e:
+            return fail(str(e))
     if args.scenario and args.link:
         return fail("give --scenario or --link, not both")
     if not (0 < args.speed <= 1000) or (args.link and args.speed != 1.0):
@@ -207,7 +218,7 @@ def main(argv: list[str] | None = None) -> int:
         proc, address = start_core_process(args.scenario or "paper-calm", args.link, speed=args.speed,
                                            arm=not args.no_arm and not args.link, seed=args.seed,
                                            log_path=log,
-                                           extra=["--record", args.record] if args.record else None)
+                                           extra=extra)
         # wait (up to 20 s) for the core to say it listens; one that cannot start (bad
         # scenario, link file, defaults) fails here with its message, before any UI
         end = time.monotonic() + 20.0

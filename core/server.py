@@ -49,6 +49,7 @@ from core.channel import (DEFAULT_ADDRESS, ChannelError, CoreServer, encode_fram
 from core.lifetime import (SHUTDOWN_SIGNALS, block_shutdown_signals, die_with_parent,
                            wait_for_shutdown)
 from core.link import make_safe
+from core import validate
 
 TELEMETRY_HZ = 10.0
 
@@ -380,6 +381,9 @@ def _parser() -> argparse.ArgumentParser:
                    help="record the trial: PATH.mcap = the MCAP trial recording (every input, "
                         "output and command; docs/RECORDINGS.md), any other name = JSON lines "
                         "(a debugging dump, core/recorder.py)")
+    p.add_argument("--record-frames", metavar="N", default=None,
+                   help="an MCAP recording keeps every Nth sonar frame (default 1 = every frame, "
+                        "which replay needs; 0 = none): --record and the console's record toggle")
     p.add_argument("--parent-pid", type=int, metavar="PID",
                    help="stop when process PID (the console that started this core) exits; "
                         "checked from the start (embedded cores)")
@@ -424,10 +428,14 @@ def main(argv: list[str] | None = None, sim_factory: SimFactory | None = None) -
                     "pass --authkey-file")
     dfile = defaults_path(args.defaults)
     rec = None
+    try:
+        frame_every = 1 if args.record_frames is None else validate.frame_every("--record-frames", args.record_frames)
+    except ValueError as e:
+        return fail(str(e))
     if args.record:
         from core.recording import open_recorder
         try:
-            rec = open_recorder(args.record)
+            rec = open_recorder(args.record, frame_every=args.record_frames)
         except ValueError as e:
             return fail(str(e))
     try:

@@ -149,3 +149,15 @@ def writable_file(key: str, path: Any) -> str:
     if not os.access(p if os.path.exists(p) else parent, os.W_OK):
         raise ParameterError(f"{key}: cannot write {p!r}: permission denied")
     return p
+
+
+def frame_every(key: str, value: Any) -> int:
+    """How often a recording keeps a sonar frame: every Nth, a whole number >= 0 (1 = every
+    frame, the default; 0 = none). Text typed at an edge (a flag) is parsed here."""
+    if isinstance(value, str):
+        try:
+            value = int(value.strip())
+        except ValueError:
+            raise ParameterError(f"{key}: {_shown(value)} is not a whole number "
+                                 "(every Nth frame; 0 = none)") from None
+    return integer(key, value, 0, None)

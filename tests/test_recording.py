@@ -122,3 +122,61 @@ def test_sigkill_of_a_recording_core_loses_at_most_one_second(tmp_path):
     assert t_seen - ticks[-1] <= 1.0, (t_seen, ticks[-1])
     rec = read_recording(path)
     assert not rec.finished and len(rec.topic("/sonarservo/tick")) == len(ticks)
+
+
+def test_record_frames_3_keeps_every_third_sonar_frame_and_all_else(recorded, tmp_path):
+    """`sonarservo run --record-frames 3`: the 1st, 4th, 7th... of the 20 frames the full
+    recording of the same run holds, each poll saying how many it skipped; the detector still
+    saw all 20 (every fix is recorded)."""
+    from sonarservo.cli import main
+    full_path, _ = recorded
+    _, full = _official(full_path)
+    path = tmp_path / "thinned.mcap"
+    assert main(["run", "paper-calm", "--seed", "1", "--duration", "10", "--record", str(path),
+                 "--record-frames", "3"]) == 0
+    _, msgs = _official(path)
+    stamps = lambda ms, topic: [d["t"] for t, _, _, d in ms if t == topic]  # noqa: E731
+    every = stamps(full, "/sonarservo/in/sonar")
+    assert len(every) == 20
+    assert stamps(msgs, "/sonarservo/in/sonar") == every[::3]          # 7 frames
+    images = [m.log_time for t, _, m, _ in msgs if t == "/sonarservo/sonar/image"]
+    assert images == [m.log_time for t, _, m, _ in full if t == "/sonarservo/sonar/image"][::3]
+    assert sum(d["frames_skipped"] for t, _, _, d in msgs if t == "/sonarservo/in/poll") == 13
+    assert stamps(msgs, "/sonarservo/fix") == stamps(full, "/sonarservo/fix")
+    assert stamps(msgs, "/sonarservo/tick") == stamps(full, "/sonarservo/tick")
+
+
+def test_record_frames_0_keeps_no_frame(tmp_path):
+    from sonarservo.cli import main
+    path = tmp_path / "none.mcap"
+    assert main(["run", "paper-calm", "--seed", "1", "--duration", "3", "--record", str(path),
+                 "--record-frames", "0"]) == 0
+    topics = Counter(t for t, *_ in _official(path)[1])
+    assert topics["/sonarservo/in/sonar"] == topics["/sonarservo/sonar/image"] == 0
+    assert topics["/sonarservo/fix"] == 6 and topics["/sonarservo/tick"] == 150
+
+
+@pytest.mark.parametrize("argv, error", [
+    (["run", "paper-calm", "--record", "X.mcap", "--record-frames", "-1"], "--record-frames: -1 is out of bounds [0, inf]"),
+    (["run", "paper-calm", "--record", "X.mcap", "--record-frames", "two"], "--record-frames: 'two' is not a whole number"),
+    (["run", "paper-calm", "--record-frames", "2"], "--record-frames: needs an MCAP recording (--record PATH.mcap)"),
+    (["run", "paper-calm", "--record", "X.jsonl", "--record-frames", "2"], "--record-frames: needs an MCAP recording"),
+    (["console", "--record-frames", "-3"], "--record-frames: -3 is out of bounds [0, inf]"),
+])
+def test_a_bad_record_frames_is_refused_naming_the_flag(argv, error, tmp_path, monkeypatch, capsys):
+    from sonarservo.cli import main
+    monkeypatch.chdir(tmp_path)
+    assert main(argv) == 2
+    assert error in capsys.readouterr().err
+    assert not list(tmp_path.iterdir())       # refused before anything was written
+
+
+def test_a_core_refuses_a_bad_record_frames_before_it_starts(tmp_path):
+    import subprocess
+    import sys
+    out = subprocess.run([sys.executable, "-m", "sonarservo", "core", "--record", str(tmp_path / "x.mcap"),
+                          "--record-frames", "1.5", "--listen", "tcp://127.0.0.1:1"],
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2
+    assert "--record-frames: '1.5' is not a whole number" in out.stderr
+    assert not (tmp_path / "x.mcap").exists()

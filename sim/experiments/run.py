@@ -1,7 +1,7 @@
 """``sonarservo run`` (a simulated experiment): a scenario headless, in lockstep simulation, scored on the TRUE state.
 
     sonarservo run SCENARIO [--seed N] [--duration S] [--json PATH|-] [--csv PATH] [--record PATH]
-                            [--mcap PATH]
+                            [--record-frames N] [--mcap PATH]
 
 SCENARIO is a built-in name (``paper-calm``, ``paper-waves``) or a TOML file
 (:mod:`sim.scenario`). The engine is armed at t = 0 and runs at its control rate; the
@@ -51,7 +51,7 @@ from core.engine import Engine
 from core.fossen import wrap
 from core.recorder import jsonable
 from core.recording import open_recorder
-from core.validate import bounded, writable_file
+from core.validate import bounded, frame_every, writable_file
 from core.fossen import SONAR_LEVER_ARM, J1
 from sim.scenario import ScenarioError, build, load_scenario
 from sim.truth import true_wall_state
@@ -115,14 +115,16 @@ def _scenario_source(sc: Any, seed: int) -> dict:
 
 def run_scenario(scenario: Any, seed: int | None = None, duration: float | None = None,
                  record: str | None = None, keep_series: bool = True,
-                 defaults_file: str | None = None, mcap: str | None = None) -> dict:
+                 defaults_file: str | None = None, mcap: str | None = None,
+                 record_frames: int | None = None) -> dict:
     """Run one scenario in lockstep and score it.
 
     ``defaults_file``: an operator defaults file (:mod:`core.defaults`) whose setpoint, gains
     and detector values override the scenario's; the summary names it (``defaults_file``).
     ``record``: the JSON-lines log (``"-"`` = stdout). ``mcap``: that log exported for Foxglove
     at the end (:func:`core.export.export_recording`; through a temporary recording when
-    ``record`` is None or stdout).
+    ``record`` is None or stdout). ``record_frames``: an MCAP ``record`` keeps every Nth sonar
+    frame (``--record-frames``; None = every frame, 0 = none).
 
     Returns
     -------
@@ -131,16 +133,16 @@ def run_scenario(scenario: Any, seed: int | None = None, duration: float | None 
         the :data:`CSV_COLUMNS` except ``mode``, one row per tick) and ``modes``.
     """
     if mcap is None:
-        return _run(scenario, seed, duration, record, keep_series, defaults_file, None)
+        return _run(scenario, seed, duration, record, keep_series, defaults_file, None, record_frames)
     from core.export import export_recording
     if record is not None and record != "-" and not str(record).lower().endswith(".mcap"):
-        out = _run(scenario, seed, duration, record, keep_series, defaults_file, None)
+        out = _run(scenario, seed, duration, record, keep_series, defaults_file, None, record_frames)
         export_recording(record, mcap)
         return out
     fd, tmp = tempfile.mkstemp(prefix=".sonarservo-run-", suffix=".jsonl")
     os.close(fd)
     try:
-        out = _run(scenario, seed, duration, record, keep_series, defaults_file, tmp)
+        out = _run(scenario, seed, duration, record, keep_series, defaults_file, tmp, record_frames)
         export_recording(tmp, mcap, source="")
     finally:
         os.unlink(tmp)
@@ -148,7 +150,8 @@ def run_scenario(scenario: Any, seed: int | None = None, duration: float | None 
 
 
 def _run(scenario: Any, seed: int | None, duration: float | None, record: str | None,
-         keep_series: bool, defaults_file: str | None, extra_record: str | None) -> dict:
+         keep_series: bool, defaults_file: str | None, extra_record: str | None,
+         record_frames: int | None = None) -> dict:
 
     sc = scenario
     seed = sc.seed if seed is None else int(seed)
@@ -176,7 +179,8 @@ def _run(scenario: Any, seed: int | None, duration: float | None, record: str | 
         x, psi, z, _ = true_wall_state(simulator.eta, simulator.nu, wall_of(simulator.eta))
         return {"x": x, "psi_deg": math.degrees(psi), "z": z}
 
-    rec = _RunRecorder([open_recorder(p, lossless=True) for p in (record, extra_record) if p]) if record or extra_record else None
+    rec = _RunRecorder([open_recorder(p, lossless=True, frame_every=record_frames if p == record else None)
+                        for p in (record, extra_record) if p]) if record or extra_record else None
     engine = Engine(rec.tap(link) if rec is not None else link, cfg, truth=truth, recorder=rec)
     if rec is not None:
         rec.attach(engine, _scenario_source(sc, seed))
@@ -421,6 +425,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--csv", metavar="PATH", default=None, help="write the time series as CSV")
     ap.add_argument("--record", metavar="PATH", default=None, help="record the run: PATH.mcap = the MCAP trial recording "
                     "(replayable, docs/RECORDINGS.md), any other name = a JSON-lines dump")
+    ap.add_argument("--record-frames", metavar="N", default=None,
+                    help="the MCAP --record keeps every Nth sonar frame (default 1 = every frame, "
+                         "which replay needs; 0 = none)")
     ap.add_argument("--mcap", metavar="PATH", default=None,
                     help="write the recording as MCAP for Foxglove at the end (as sonarservo export)")
     ap.add_argument("--defaults", metavar="FILE", default=None,
@@ -447,8 +454,13 @@ def main(argv: list[str] | None = None) -> int:
                 writable_file(flag_, path)
         if args.mcap is not None and args.record and Path(args.mcap).resolve() == Path(args.record).resolve():
             raise ValueError("--mcap: the same file as --record")
+        frames = None
+        if args.record_frames is not None:
+            frames = frame_every("--record-frames", args.record_frames)
+            if not (args.record and str(args.record).lower().endswith(".mcap")):
+                raise ValueError("--record-frames: needs an MCAP recording (--record PATH.mcap)")
         res = run_scenario(sc, args.seed, args.duration, args.record, keep_series=args.csv is not None,
-                           defaults_file=dfile, mcap=args.mcap)
+                           defaults_file=dfile, mcap=args.mcap, record_frames=frames)
         if args.csv:
             write_csv(args.csv, res["series"], res["modes"])
         failed = bool(res["summary"].get("failed"))
