@@ -17,6 +17,11 @@ tables or keys, and bad values, raise :class:`ScenarioError` naming the file, ta
             psi_deg = 25.0       # deg, wall-relative yaw at t = 0
             z = 0.2              # m, depth of CO at t = 0
 [model]     error = 0.2          # relative error of every term of the controller's model, [0, 0.9]
+            params = "PARAMS.toml"   # the controller's model from this file (sonarservo identify;
+                                     # relative to the scenario file), the error then applied to it
+[ident]     axes = ["surge", "sway", "heave", "yaw"]   # open-loop identification manoeuvre
+            amplitudes = [0.1, 0.25, 0.5]  step_s = 8.0  rest_s = 6.0   # (sim.ident)
+            sweep_s = 30.0  sweep_hz = [0.02, 0.4]  sweep_amplitude = 0.3  lead_s = 5.0
 [waves]     height_m = 0.15  period_s = 1.5  direction_deg = 0.0   # regular Airy; absent = calm
             reflection = 0.0     # coefficient R of the start wall's reflection, [0, 1] (docs/VEHICLE.md §5)
 [current]   speed_mps = 0.0  direction_deg = 0.0                   # NED, towards
@@ -165,8 +170,45 @@ start_along_m = 2.0
 corner = "turn"
 """
 
+# Identification manoeuvres for `sonarservo identify` (sim.ident, docs/SCENARIOS.md "Model
+# identification"): thrust doublets and a sine sweep on each axis in turn, open loop, 40 m from
+# the wall (beyond the sonar's 8 m: the engine searches and the script flies), 1.5 m deep in a
+# 6 m deep basin so the heave doublets (about 2.5 m down and back) stay clear of the floor.
+IDENT = """\
+# Model identification: open-loop thrust steps and sine sweeps on each axis, away from the wall.
+[run]
+duration_s = 485.0
+seed = 1
+settle_s = 5.0
+
+[initial]
+x = 40.0
+psi_deg = 0.0
+z = 1.5
+
+[world]
+depth_m = 6.0
+
+[model]
+error = 0.0
+
+[sonar]
+# not used (the trial drops the frames: sim.ident); pinged slowly to spare the renderer
+rate_hz = 0.5
+
+[ident]
+axes = ["surge", "sway", "heave", "yaw"]
+amplitudes = [0.1, 0.25, 0.5]
+step_s = 8.0
+rest_s = 6.0
+sweep_s = 30.0
+sweep_hz = [0.02, 0.4]
+sweep_amplitude = 0.3
+lead_s = 5.0
+"""
+
 BUILTINS = {"paper-calm": PAPER_CALM, "paper-waves": PAPER_WAVES, "wall-end": WALL_END,
-            "tank-circuit": TANK_CIRCUIT}
+            "tank-circuit": TANK_CIRCUIT, "ident": IDENT}
 WORLD_KINDS = ("wall", "tank")
 START_WALLS = ("north", "east", "south", "west")   # World.tank's wall order
 #: [modes] keys -> core.engine.EngineConfig fields
@@ -209,6 +251,10 @@ class Scenario:
     corner_settle_s: float = 40.0
     contact: dict = field(default_factory=dict)
     faults: tuple = ()
+    #: the controller's model parameters from ``[model] params`` (core.identify), or None
+    model_params: dict | None = None
+    #: the identification manoeuvre (``[ident]``, :class:`sim.ident.IdentPlan`), or None
+    ident: Any = None
 
 
 _TABLES = {
@@ -216,7 +262,7 @@ _TABLES = {
     "setpoint": set(SETPOINT_BOUNDS),
     "gains": set(GAIN_BOUNDS),
     "initial": {"x", "psi_deg", "z"},
-    "model": {"error"},
+    "model": {"error", "params"},
     "waves": {"height_m", "period_s", "direction_deg", "reflection"},
     "current": {"speed_mps", "direction_deg"},
     "sonar": {"rate_hz", "range_m", "bin_m"},
@@ -226,6 +272,7 @@ _TABLES = {
     "modes": set(MODE_KEYS),
     "contact": {"solid", "hull_radius_m", "hull_half_axis_m"},
     "faults": None,
+    "ident": None,  # checked by sim.ident.parse_ident
 }
 
 
@@ -308,6 +355,14 @@ def parse_scenario(text: str, name: str, source: str) -> Scenario:
     kw["psi0_deg"] = _num(source, "initial", "psi_deg", ini.get("psi_deg", 25.0), -80.0, 80.0, unit="deg")
     kw["z0"] = _num(source, "initial", "z", ini.get("z", 0.2), 0.0, kw["world"]["depth_m"] - 0.3, unit="m")
     kw["model_error"] = _num(source, "model", "error", data.get("model", {}).get("error", 0.2), 0.0, 0.9)
+    if "params" in data.get("model", {}):
+        kw["model_params"] = _model_params(source, data["model"]["params"])
+    if "ident" in data:
+        from sim.ident import parse_ident
+        try:
+            kw["ident"] = parse_ident(data["ident"])
+        except ValueError as exc:
+            raise _located(source, "ident", exc) from None
 
     if "waves" in data:
         w = data["waves"]
@@ -380,6 +435,25 @@ def parse_scenario(text: str, name: str, source: str) -> Scenario:
         raise _located(source, "contact", exc) from None
     kw["contact"] = contact
     return Scenario(name=name, source=source, **kw)
+
+
+def _model_params(source: str, value: Any) -> dict:
+    """``[model] params``: the parameter file (relative to the scenario file), read by
+    :func:`core.identify.load_params_file` and checked as a vehicle parameter set
+    (:func:`sim.params.make_params`)."""
+    from core.identify import load_params_file
+    from sim.params import make_params
+    if not isinstance(value, str) or not value:
+        raise _err(source, "model", "params", f"{value!r} must be a file name (a string)")
+    p = Path(value)
+    if not p.is_absolute() and not source.startswith("built-in"):
+        p = Path(source).parent / p
+    try:
+        params = load_params_file(p)
+        make_params(params)
+    except ValueError as exc:
+        raise _err(source, "model", "params", str(exc)) from None
+    return params
 
 
 def _parse_world(source: str, w: dict) -> dict:
@@ -527,7 +601,8 @@ def build(sc: Scenario, seed: int | None = None):
         from sim.faults import FaultInjector
         injector = FaultInjector(sc.faults, simulator.rng("outliers"))
     link = SimLink(simulator, faults=injector)
-    nominal = NominalModel.from_params(make_params())  # the controller knows the reference set only
+    # the controller knows the reference set only, or the set given by [model] params
+    nominal = NominalModel.from_params(make_params(sc.model_params))
     if sc.model_error > 0:
         nominal = nominal.perturbed(sc.model_error, np.random.default_rng(ss_model))
     cfg = EngineConfig(setpoint=sc.setpoint, gains=sc.gains, model=nominal,

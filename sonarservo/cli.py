@@ -22,6 +22,7 @@ SUBCOMMANDS = {
     "export": ("core.export", "main", "write a JSON-lines dump (--record X.jsonl) as MCAP for Foxglove"),
     "replay": ("core.recording.replay", "main", "re-run detection, fusion and control open loop on an MCAP recording"),
     "import": ("core.recording.oculus_import", "main", "wrap device data as a recording: import oculus FILE... OUT.mcap"),
+    "identify": ("core.identify", "main", "fit the controller's model (added mass, damping, buoyancy) to an MCAP recording"),
 }
 
 

@@ -181,7 +181,13 @@ def _run(scenario: Any, seed: int | None, duration: float | None, record: str | 
 
     rec = _RunRecorder([open_recorder(p, lossless=True, frame_every=record_frames if p == record else None)
                         for p in (record, extra_record) if p]) if record or extra_record else None
-    engine = Engine(rec.tap(link) if rec is not None else link, cfg, truth=truth, recorder=rec)
+    drive = link
+    if sc.ident is not None:  # an identification trial: the script flies while the engine searches
+        from sim.ident import IdentLink
+        drive = IdentLink(link, sc.ident, cfg.model.tau_max, rec)
+    engine = Engine(rec.tap(drive) if rec is not None else drive, cfg, truth=truth, recorder=rec)
+    if drive is not link:
+        drive.engine = engine
     if rec is not None:
         rec.attach(engine, _scenario_source(sc, seed))
         rec.write("header", 0.0, {"scenario": sc.name, "source": sc.source, "seed": seed,

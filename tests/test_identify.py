@@ -1,0 +1,98 @@
+"""``sonarservo identify``: the controller's model fitted to a recording of the ``ident``
+manoeuvre, and that model flown on ``paper-calm``.
+
+The simulator records the trial as a real core would (MCAP: the thrust commands sent, the DVL,
+gyro, attitude and depth samples); identify reads only that file. The truth it is compared
+with is the simulator's vehicle (sim.params), which identify never sees.
+"""
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+
+from core.identify import IdentifyError, identify, load_params_file, load_recording, main
+from core.tuning import PAPER_BOUNDS
+from sim.experiments.run import run_scenario
+from sim.params import DEFAULT_PARAMS
+from sim.scenario import PAPER_CALM, ScenarioError, build, load_scenario
+
+IDENTIFIED = ("Xud", "Yvd", "Zwd", "Nrd", "Xu", "Yv", "Zw", "Nr")
+
+
+@pytest.fixture(scope="module")
+def ident_recording(tmp_path_factory):
+    path = tmp_path_factory.mktemp("ident") / "ident.mcap"
+    s = run_scenario(load_scenario("ident"), record=str(path), keep_series=False)["summary"]
+    assert s["final_mode"] == "SEARCHING" and s["collisions"] == 0   # flown open loop throughout
+    return path
+
+
+@pytest.fixture(scope="module")
+def params_file(ident_recording, tmp_path_factory):
+    out = tmp_path_factory.mktemp("params") / "identified.toml"
+    assert main([str(ident_recording), "--out", str(out), "--plot", str(out.with_suffix(".png"))]) == 0
+    assert out.with_suffix(".png").stat().st_size > 10_000
+    return out
+
+
+def test_identify_recovers_added_mass_and_linear_damping_within_10_percent(ident_recording):
+    fits = identify(load_recording(ident_recording))
+    values = {k: v for f in fits.values() for k, v in f.values.items()}
+    for key in IDENTIFIED:
+        truth = DEFAULT_PARAMS[key]
+        assert abs(values[key] - truth) <= 0.10 * truth, f"{key} = {values[key]:.4g}, truth {truth:g}"
+    for f in fits.values():  # the confidence intervals are finite and narrower than the values
+        for key, half in f.ci95.items():
+            if key != "buoy_excess_N":
+                assert 0.0 < half < 0.5 * abs(f.values[key]), (key, f.values[key], half)
+    assert abs(values["buoy_excess_N"]) < 0.2  # the reference vehicle is neutral
+
+
+def test_the_written_params_file_loads_as_the_vehicle_parameter_set(params_file):
+    params = load_params_file(params_file)
+    assert set(IDENTIFIED) <= set(params) and "Xuu" in params and "buoy_excess_N" in params
+    from sim.params import make_params
+    make_params(params)   # loads wherever the reference set does (the simulator's [vehicle] too)
+
+
+def test_paper_calm_with_the_identified_model_meets_the_papers_bounds(params_file, tmp_path):
+    text = PAPER_CALM.replace("[model]\nerror = 0.2", f'[model]\nerror = 0.0\nparams = "{params_file.name}"')
+    sc_path = params_file.parent / "calm-identified.toml"
+    sc_path.write_text(text, encoding="utf-8")
+    sc = load_scenario(sc_path)
+    _, _, cfg = build(sc)
+    assert cfg.model.params["Yvd"] == load_params_file(params_file)["Yvd"] != DEFAULT_PARAMS["Yvd"]
+    s = run_scenario(sc, keep_series=False)["summary"]
+    for key, bound in dataclasses.asdict(PAPER_BOUNDS["paper-calm"]).items():
+        assert s[key] <= bound, f"{key} = {s[key]:.4g} > {bound}"
+    assert s["final_mode"] == "SERVOING" and s["collisions"] == 0
+
+
+def _one_line_error(capsys, argv) -> str:
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("sonarservo identify: ") and "\n" not in err and "Traceback" not in err
+    return err
+
+
+def test_bad_recordings_give_one_line_errors(capsys, tmp_path, ident_recording):
+    assert "cannot read" in _one_line_error(capsys, [str(tmp_path / "missing.mcap")])
+    junk = tmp_path / "junk.mcap"
+    junk.write_bytes(b"this is not an mcap file at all\n" * 10)
+    assert "not an MCAP recording" in _one_line_error(capsys, [str(junk)])
+    assert "--axes: roll" in _one_line_error(capsys, [str(ident_recording), "--axes", "surge,roll"])
+
+
+def test_bad_params_files_are_refused_naming_file_and_key(tmp_path):
+    bad = tmp_path / "bad.toml"
+    for text, what in (('Xud = "heavy"', "Xud"), ("Xqq = 3.0", "Xqq"), ("Yv = -4.0", "Yv"),
+                       ("Xud = [", "not valid TOML")):
+        bad.write_text(text, encoding="utf-8")
+        with pytest.raises(IdentifyError) as exc:
+            load_params_file(bad)
+        assert str(bad) in str(exc.value) and what in str(exc.value) and "\n" not in str(exc.value)
+    sc = tmp_path / "sc.toml"
+    sc.write_text('[model]\nparams = "nowhere.toml"\n', encoding="utf-8")
+    with pytest.raises(ScenarioError, match=r"\[model\] params: .*nowhere.toml: cannot read"):
+        load_scenario(sc)
