@@ -49,9 +49,12 @@ from core.channel import (DEFAULT_ADDRESS, ChannelError, CoreServer, encode_fram
 from core.lifetime import (SHUTDOWN_SIGNALS, block_shutdown_signals, die_with_parent,
                            wait_for_shutdown)
 from core.link import make_safe
+from core.recording.writer import TapLink
 from core import validate
 
 TELEMETRY_HZ = 10.0
+#: where the ``record`` command writes unless ``--record-dir`` says otherwise (the core's cwd)
+DEFAULT_RECORD_DIR = "recordings"
 
 
 # --------------------------------------------------------------------------- building a core
@@ -93,12 +96,19 @@ def hardware_parts(link_file: str) -> CoreParts:
     return CoreParts(HardwareLink(link_file), EngineConfig(), f"link {link_file}")
 
 
-def make_engine(parts: CoreParts, defaults_file: Path | None, recorder: Any = None) -> Any:
+def make_engine(parts: CoreParts, defaults_file: Path | None, recorder: Any = None,
+                model_params: dict | None = None) -> Any:
     """The engine for ``parts``, with the defaults file applied if it exists; ``recorder``
     (a :class:`core.recorder.Recorder`, or an MCAP :class:`core.recording.writer.McapRecorder`,
-    which also taps the link for every input) gets everything the engine sees and does."""
+    which also taps the link for every input) gets everything the engine sees and does.
+    ``model_params`` (``--model``, :func:`core.identify.load_params_file`): the controller's
+    model, the reference set with these values, instead of the scenario's or link's."""
     from core.engine import Engine
     cfg = parts.config
+    if model_params is not None:
+        from dataclasses import replace
+        from core.control import NominalModel
+        cfg = replace(cfg, model=NominalModel.from_params(model_params))
     if defaults_file is not None and defaults_file.is_file():
         cfg = apply_defaults(cfg, load_defaults(defaults_file), f"defaults file {defaults_file}")
     link = recorder.tap(parts.link) if hasattr(recorder, "tap") else parts.link
@@ -172,12 +182,29 @@ class CoreService:
     server : CoreServer
     defaults_file : Path
         Where ``save_defaults`` without a path writes.
+    record_dir : Path
+        Where the ``record`` command writes (``--record-dir``, default ``./recordings``).
+    frame_every : int
+        The ``record`` command's recordings keep every Nth sonar frame (``--record-frames``).
+    source : dict or None
+        What those recordings name as their source (:func:`_record_source`).
+    recorder : object or None
+        The recorder the core started with (``--record``), which ``record_stop`` also stops
+        when it is an MCAP one.
     """
 
-    def __init__(self, engine: Any, server: CoreServer, defaults_file: Path):
+    def __init__(self, engine: Any, server: CoreServer, defaults_file: Path,
+                 record_dir: Path = Path(DEFAULT_RECORD_DIR), frame_every: int = 1,
+                 source: dict | None = None, recorder: Any = None):
         self.engine = engine
         self.server = server
         self.defaults_file = defaults_file
+        self.record_dir = Path(record_dir)
+        self.frame_every = int(frame_every)
+        self.source = source
+        #: the MCAP recording under way (None: not recording), and a JSON-lines one from --record
+        self.recording: Any = recorder if hasattr(recorder, "tap") else None
+        self._dump: Any = None if self.recording is not None else recorder
         self.publisher = _Publisher(server)
         self._last_pub = -math.inf  # hold mode
         self._next_pub = -math.inf  # loop mode: next 10 Hz slot, time.monotonic()
@@ -196,6 +223,10 @@ class CoreService:
         defaults file (``--defaults``, ``$SONARSERVO_DEFAULTS`` or the per-user default) is
         refused, so no local process can make the core overwrite an arbitrary file.
         """
+        if cmd.get("op") == "record":
+            return self._record(cmd)
+        if cmd.get("op") == "record_stop":
+            return self._record_stop(cmd)
         if cmd.get("op") == "save_defaults":
             path = cmd.get("path")
             if path not in (None, "") and not _same_file(path, self.defaults_file):
@@ -209,6 +240,86 @@ class CoreService:
                         "error": f"path: cannot create {self.defaults_file.parent}: {exc}"}
             cmd = {**cmd, "path": str(self.defaults_file)}
         return self.engine.command(cmd)
+
+    def _record(self, cmd: dict) -> dict:
+        """``record``: start an MCAP recording in the core's own folder (``--record-dir``).
+
+        As with ``save_defaults``, a console cannot choose where the core writes: the file is
+        named by the UTC time (``20250101T120000Z.mcap``); a ``path`` may only be a plain file
+        name ending ``.mcap`` for a new file in that folder. The engine's link is tapped and
+        its recorder replaced between two ticks (this runs in the loop thread)."""
+        def refuse(error: str) -> dict:
+            return {"ok": False, "op": "record", "error": error}
+        if self.recording is not None:
+            return refuse(f"already recording to {self.recording.path}: record_stop first")
+        if self._dump is not None:
+            return refuse("the core records a JSON-lines dump (--record): no MCAP recording beside it")
+        name = cmd.get("path")
+        if name in (None, ""):
+            stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
+            name = f"{stamp}.mcap"
+            for n in range(2, 100):
+                if not (self.record_dir / name).exists():
+                    break
+                name = f"{stamp}-{n}.mcap"
+        elif (not isinstance(name, str) or Path(name).name != name or name.startswith(".")
+              or not name.endswith(".mcap")):
+            return refuse(f"path: the core records only into {self.record_dir}, as NAME.mcap; "
+                          f"not {str(name)[:60]!r}")
+        path = self.record_dir / name
+        if path.exists():
+            return refuse(f"path: {path} exists; the core does not overwrite a recording")
+        try:
+            self.record_dir.mkdir(parents=True, exist_ok=True)
+            from core.recording.writer import McapRecorder
+            rec = McapRecorder(path, frame_every=self.frame_every)
+        except (OSError, ValueError) as exc:
+            return refuse(f"path: {exc}")
+        eng = self.engine
+        eng.link, eng.recorder = rec.tap(eng.link), rec
+        rec.attach(eng, self.source)
+        ack = {"ok": True, "op": "record",
+               "applied": {"path": str(path.resolve()), "frame_every": self.frame_every}}
+        rec.write("header", eng.t, {"source": "sonarservo core (record command)",
+                                    "started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())})
+        rec.write("command", eng.t, {"command": dict(cmd), "ack": ack})
+        self.recording = rec
+        return ack
+
+    def _record_stop(self, cmd: dict) -> dict:
+        """``record_stop``: the engine back on its own link, the recording closed (summary and
+        footer written by a thread of its own, off the loop)."""
+        rec = self.recording
+        if rec is None:
+            return {"ok": False, "op": "record_stop", "error": "not recording"}
+        eng = self.engine
+        st = rec.status()
+        ack = {"ok": True, "op": "record_stop",
+               "applied": {"path": str(Path(rec.path).resolve()), "bytes": st["bytes"],
+                           "frames": st["frames"], "dropped": st["frames_dropped"] + st["records_dropped"]}}
+        rec.write("command", eng.t, {"command": dict(cmd), "ack": ack})
+        if isinstance(eng.link, TapLink) and eng.link._rec is rec:
+            eng.link = eng.link._link
+        eng.recorder = None
+        self.recording = None
+        threading.Thread(target=rec.close, name="core-recorder-close", daemon=False).start()
+        return ack
+
+    def recorder_status(self) -> dict | None:
+        """The telemetry's ``recorder`` block: the MCAP recording under way (None: none)."""
+        rec = self.recording
+        if rec is None:
+            return None
+        st = rec.status()
+        return {"path": str(Path(rec.path).resolve()), "bytes": st["bytes"], "frames": st["frames"],
+                "dropped": st["frames_dropped"] + st["records_dropped"], "error": st["error"],
+                "frame_every": rec.frame_every}
+
+    def close_recording(self) -> None:
+        """Close the recording under way (the core is stopping)."""
+        rec, self.recording = self.recording, None
+        if rec is not None:
+            rec.close()
 
     def on_tick(self, engine: Any) -> None:
         """Between ticks: answer commands, hand telemetry (10 Hz) and new frames over."""
@@ -237,6 +348,7 @@ class CoreService:
         tick starts (``start_period_ms_p99``, the scheduler alone), over the last 500 ticks."""
         tel = self.engine.telemetry()
         tel["commands"] = self.server.stats()
+        tel["recorder"] = self.recorder_status()
         if self.wall_period_ms:
             p = np.asarray(self.wall_period_ms)
             q = np.asarray(self.start_period_ms)
@@ -370,6 +482,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=None, help="simulator seed (default: the scenario's)")
     p.add_argument("--arm", action="store_true", help="arm at start (simulator only)")
     p.add_argument("--defaults", metavar="FILE", help="defaults file (see sonarservo core docs)")
+    p.add_argument("--model", metavar="PARAMS.toml",
+                   help="the controller's model from this parameter file (sonarservo identify --out)")
     p.add_argument("--warmup", type=float, default=0.0, metavar="S",
                    help="first run S simulated seconds in lockstep (simulator only)")
     p.add_argument("--hold", action="store_true",
@@ -381,6 +495,9 @@ def _parser() -> argparse.ArgumentParser:
                    help="record the trial: PATH.mcap = the MCAP trial recording (every input, "
                         "output and command; docs/RECORDINGS.md), any other name = JSON lines "
                         "(a debugging dump, core/recorder.py)")
+    p.add_argument("--record-dir", metavar="DIR", default=DEFAULT_RECORD_DIR,
+                   help="where the record command (the console's record key) writes its MCAP "
+                        f"recordings, each named by the UTC time (default ./{DEFAULT_RECORD_DIR})")
     p.add_argument("--record-frames", metavar="N", default=None,
                    help="an MCAP recording keeps every Nth sonar frame (default 1 = every frame, "
                         "which replay needs; 0 = none): --record and the console's record toggle")
@@ -427,6 +544,13 @@ def main(argv: list[str] | None = None, sim_factory: SimFactory | None = None) -
         return fail(f"refusing to listen on {addr.host} (not loopback) without an authkey: "
                     "pass --authkey-file")
     dfile = defaults_path(args.defaults)
+    model_params = None
+    if args.model:
+        from core.identify import load_params_file
+        try:
+            model_params = load_params_file(args.model)
+        except ValueError as e:
+            return fail(f"--model: {e}")
     rec = None
     try:
         frame_every = 1 if args.record_frames is None else validate.frame_every("--record-frames", args.record_frames)
@@ -441,7 +565,7 @@ def main(argv: list[str] | None = None, sim_factory: SimFactory | None = None) -
     try:
         parts = hardware_parts(args.link) if args.link else sim_factory(args.scenario, args.seed)
         link, is_sim = parts.link, parts.simulated
-        engine = make_engine(parts, dfile, rec)
+        engine = make_engine(parts, dfile, rec, model_params)
     except Exception as e:  # scenario / link file / defaults errors name their source
         if rec is not None:
             rec.close()
@@ -478,7 +602,8 @@ def main(argv: list[str] | None = None, sim_factory: SimFactory | None = None) -
     if args.warmup > 0:
         from core.clock import run_lockstep
         run_lockstep(engine, link, args.warmup)
-    service = CoreService(engine, server, dfile)
+    service = CoreService(engine, server, dfile, Path(args.record_dir), frame_every,
+                          _record_source(args, is_sim), rec)
     # The publisher thread encodes telemetry and frames under the GIL; a short switch
     # interval hands the GIL back to the loop thread within 0.5 ms of its deadline instead of
     # the default 5 ms, which otherwise shows as control-period jitter.
@@ -514,6 +639,7 @@ def main(argv: list[str] | None = None, sim_factory: SimFactory | None = None) -
         make_safe(link)
         link.close()  # a hardware link stops its MAVLink heartbeat here
         server.close()
+        service.close_recording()  # the one under way: --record or the record command's
         if rec is not None:
             rec.close()
     if failure:

@@ -96,3 +96,23 @@ def test_bad_params_files_are_refused_naming_file_and_key(tmp_path):
     sc.write_text('[model]\nparams = "nowhere.toml"\n', encoding="utf-8")
     with pytest.raises(ScenarioError, match=r"\[model\] params: .*nowhere.toml: cannot read"):
         load_scenario(sc)
+
+
+def test_core_takes_the_identified_model_with_dash_dash_model(params_file):
+    from core.server import make_engine
+    from sim.serve import scenario_parts
+    engine = make_engine(scenario_parts("paper-calm", 1), None, None, load_params_file(params_file))
+    assert engine.model.params["Nrd"] == load_params_file(params_file)["Nrd"] != DEFAULT_PARAMS["Nrd"]
+    assert engine.follower.model is engine.model
+
+
+def test_core_refuses_a_bad_model_file_in_one_line(tmp_path):
+    import subprocess
+    import sys
+    bad = tmp_path / "bad.toml"
+    bad.write_text("Zw = -1.0\n", encoding="utf-8")
+    p = subprocess.run([sys.executable, "-m", "sonarservo", "core", "paper-calm", "--model", str(bad)],
+                       capture_output=True, text=True, timeout=60)
+    assert p.returncode == 2
+    assert p.stderr.strip().startswith("sonarservo core: --model: ") and "Zw" in p.stderr
+    assert len(p.stderr.strip().splitlines()) == 1
