@@ -50,7 +50,7 @@ def _blackout_run(failsafe: str, t_off=20.0, hold_s=4.0, fs_s=8.0, duration=38.0
     return eng, changes, taus, depth
 
 
-@pytest.mark.parametrize("failsafe", ["zero", "surface"])
+@pytest.mark.parametrize("failsafe", ["zero", "surface", "hold"])
 def test_sonar_blackout_goes_lost_wall_then_alarm_then_failsafe_at_the_configured_times(failsafe):
     eng, changes, taus, depth = _blackout_run(failsafe)
     modes = [m for _, m, _ in changes]
@@ -67,9 +67,13 @@ def test_sonar_blackout_goes_lost_wall_then_alarm_then_failsafe_at_the_configure
     z_fs = next(z for t, z in depth if t >= t_fs)
     if failsafe == "zero":
         assert all(not tau.any() for tau in after)
-    else:  # surface: thrust upwards, the vehicle rises
+    elif failsafe == "surface":  # thrust upwards, the vehicle rises
         assert any(tau[2] < 0.0 for tau in after)
         assert depth[-1][1] < z_fs - 0.1
+    else:  # hold: depth held at z_d (0.75 m) on dead reckoning, no along-wall motion
+        assert any(tau[2] != 0.0 for tau in after)
+        held = [z for t, z in depth if t > t_fs]
+        assert max(abs(z - 0.75) for z in held) < 0.03, (min(held), max(held))
     assert eng.telemetry()["situation"]["failsafe_action"] == failsafe
 
 
@@ -122,3 +126,19 @@ def test_arming_again_resets_fusion_integrators_and_the_corner_logic():
     assert eng.telemetry()["situation"]["end_ahead_m"] is None
     run_lockstep(eng, link, 2.0)
     assert eng.mode == "SERVOING"
+
+
+def test_wall_end_reverse_turns_back_at_each_end_of_a_10m_wall_and_never_loses_it():
+    """wall_end = "reverse": at each end seen within the look-ahead, ydot_d changes sign and the
+    vehicle goes on SERVOING the other way; the wall stays in view (never LOST WALL)."""
+    text = PAPER_CALM.replace("ydot_d = 0.025", "ydot_d = 0.15") + (
+        '\n[world]\nkind = "wall"\nlength_m = 10.0\n\n[modes]\nwall_end = "reverse"\n')
+    res = run_scenario(parse_scenario(text, "reverse", "test"), 1, duration=150.0)
+    t, ydot_d, modes = res["series"][:, 0], res["series"][:, 12], res["modes"]
+    flips = t[1:][np.diff(np.sign(ydot_d)) != 0]
+    # start 3 m before the wall's centre, the ends at +-5 m: the east end first (8 m away at
+    # 0.15 m/s after the approach), then the west end 10 m - 2 x look-ahead further on
+    assert len(flips) == 2, flips
+    assert 35.0 < flips[0] < 60.0 and 40.0 < flips[1] - flips[0] < 70.0, flips
+    assert set(modes) <= {"SEARCHING", "SERVOING"}, sorted(set(modes))
+    assert res["summary"]["fixes_rejected"] == 0
