@@ -4,7 +4,7 @@
 
     sonarservo console [--scenario NAME|FILE] [--link LINK.toml] [--connect ADDRESS]
                        [--authkey-file F] [--speed S] [--no-arm] [--seed N]
-                       [--record PATH] [--record-frames N]
+                       [--record PATH] [--record-frames N] [--record-dir DIR]
 
 Without ``--connect`` it first starts an embedded core (``sonarservo core`` in a process of
 its own, :func:`core.server.start_core_process`) on the simulator (scenario ``paper-calm``,
@@ -178,6 +178,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--no-arm", action="store_true", help="do not arm the simulated vehicle at start")
     p.add_argument("--record", metavar="PATH", help="the embedded core records the session: PATH.mcap "
                    "the MCAP trial recording (docs/RECORDINGS.md), any other name JSON lines")
+    p.add_argument("--record-dir", metavar="DIR", default=None,
+                   help="where the embedded core's recordings from the record key (R) go "
+                        "(default ./recordings)")
     p.add_argument("--record-frames", metavar="N", default=None,
                    help="the embedded core's MCAP recordings keep every Nth sonar frame (default 1 = "
                         "every frame, which replay needs; 0 = none)")
@@ -191,10 +194,12 @@ def main(argv: list[str] | None = None) -> int:
         print(f"sonarservo console: {msg}", file=sys.stderr)
         return 2
 
-    if args.connect and (args.scenario or args.link or args.record or args.record_frames is not None):
-        return fail("--connect attaches to a running core: no --scenario/--link/--record/--record-frames "
-                    "with it (record with `sonarservo core --record`)")
+    if args.connect and (args.scenario or args.link or args.record or args.record_frames is not None
+                         or args.record_dir):
+        return fail("--connect attaches to a running core: no --scenario/--link/--record/--record-frames/"
+                    "--record-dir with it (they are the core's: `sonarservo core --record-dir`)")
     extra = ["--record", args.record] if args.record else []
+    extra += ["--record-dir", args.record_dir] if args.record_dir else []
     if args.record_frames is not None:
         try:
             extra += ["--record-frames", str(frame_every("--record-frames", args.record_frames))]

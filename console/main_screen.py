@@ -94,6 +94,9 @@ class MainScreen(Screen):
                 tooltip="setpoints and gains back to the run's start values"),
         Binding("S", "send('save_defaults')", "Save defaults", id="save_defaults",
                 tooltip="the current setpoints, gains and detector settings, as the core's defaults"),
+        Binding("R", "record", "Record", show=False, id="record",
+                tooltip="start or stop the core's MCAP recording (in its --record-dir, named by "
+                        "the UTC time); the links panel shows the file and its size"),
         Binding("o", "toggle_fits", "LSQ/Hough", id="toggle_fits",
                 tooltip="overlay the least-squares and Hough fits beside RANSAC"),
         Binding("t", "step_test(1)", "Step test", show=False, id="step_test",
@@ -239,6 +242,12 @@ class MainScreen(Screen):
                                  f"for {a.get('hold_s'):g} s", True)
             elif op == "save_defaults":
                 self.set_message(f"defaults saved to {(ack.get('applied') or {}).get('path')}", True)
+            elif op in ("record", "record_stop"):
+                a = ack.get("applied") or {}
+                text = (f"recording to {a.get('path')}" if op == "record" else
+                        f"recording stopped: {a.get('path')}")
+                self.set_message(text, True)
+                self.alert("info", text)
             else:
                 self.set_message(f"{op}: ok", True)
                 if op in ("stop", "arm", "disarm"):
@@ -338,6 +347,13 @@ class MainScreen(Screen):
     def action_cancel_edit(self) -> None:
         self.query_one("#entry", Input).value = ""
         self.set_focus(None)
+
+    def action_record(self) -> None:
+        """Start the core's recording, or stop the one under way (the telemetry's
+        ``recorder`` block says which); the core chooses the file."""
+        recording = (self.telemetry or {}).get("recorder") is not None
+        self.set_message("stopping the recording..." if recording else "starting a recording...")
+        self.app.send_command({"op": "record_stop" if recording else "record"})
 
     def action_toggle_fits(self) -> None:
         self.fan.show_alternatives = on = not self.fan.show_alternatives

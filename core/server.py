@@ -4,6 +4,7 @@
 
     sonarservo core [SCENARIO] [--link LINK.toml] [--listen ADDRESS] [--authkey-file F]
                     [--speed S] [--seed N] [--arm] [--defaults FILE] [--warmup S] [--hold]
+                    [--record PATH] [--record-frames N] [--record-dir DIR]
 
 With a SCENARIO (default ``paper-calm``) the core drives the simulator paced to the wall clock
 (``--speed`` times faster); with ``--link`` it drives the hardware described by the link file
@@ -49,7 +50,6 @@ from core.channel import (DEFAULT_ADDRESS, ChannelError, CoreServer, encode_fram
 from core.lifetime import (SHUTDOWN_SIGNALS, block_shutdown_signals, die_with_parent,
                            wait_for_shutdown)
 from core.link import make_safe
-from core.recording.writer import TapLink
 from core import validate
 
 TELEMETRY_HZ = 10.0
@@ -298,6 +298,7 @@ class CoreService:
                "applied": {"path": str(Path(rec.path).resolve()), "bytes": st["bytes"],
                            "frames": st["frames"], "dropped": st["frames_dropped"] + st["records_dropped"]}}
         rec.write("command", eng.t, {"command": dict(cmd), "ack": ack})
+        from core.recording.writer import TapLink
         if isinstance(eng.link, TapLink) and eng.link._rec is rec:
             eng.link = eng.link._link
         eng.recorder = None
@@ -311,7 +312,11 @@ class CoreService:
         if rec is None:
             return None
         st = rec.status()
-        return {"path": str(Path(rec.path).resolve()), "bytes": st["bytes"], "frames": st["frames"],
+        try:
+            size = os.path.getsize(rec.path)  # on disk (compressed chunks); st["bytes"]: message data
+        except OSError:
+            size = None
+        return {"path": str(Path(rec.path).resolve()), "bytes": size, "frames": st["frames"],
                 "dropped": st["frames_dropped"] + st["records_dropped"], "error": st["error"],
                 "frame_every": rec.frame_every}
 

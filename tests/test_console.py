@@ -10,6 +10,7 @@ import asyncio
 import os
 import signal
 import time
+from pathlib import Path
 
 import pytest
 
@@ -38,7 +39,8 @@ KX = [p.key for p in PARAMS].index("kx")
 def _start(tmp_path, address=None, name="core"):
     proc, addr = start_core_process("paper-calm", address=address, speed=1.0, arm=True, seed=3,
                                     log_path=tmp_path / f"{name}.log",
-                                    extra=["--defaults", str(tmp_path / "defaults.toml")])
+                                    extra=["--defaults", str(tmp_path / "defaults.toml"),
+                                           "--record-dir", str(tmp_path / "recordings")])
     return proc, addr
 
 
@@ -87,6 +89,7 @@ def core(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("core")
     proc, addr = _start(tmp)
     c = Core(proc, addr)
+    c.record_dir = tmp / "recordings"
     try:
         _telemetry(c.probe)
         yield c
@@ -396,3 +399,67 @@ async def test_a_start_inside_the_standoff_shows_too_near_until_the_operator_set
             await app.action_quit()
     finally:
         _stop(proc)
+
+
+def _closed_recording(path):
+    """The official (seeking) reader's summary once the core has closed the file, else None."""
+    from mcap.reader import make_reader
+    try:
+        with open(path, "rb") as fh:
+            return make_reader(fh).get_summary()
+    except Exception:  # still being written: no footer yet
+        return None
+
+
+@run_async
+async def test_record_key_starts_a_recording_the_mcap_reader_opens_and_stops_it(core):
+    import json
+    from mcap.reader import make_reader
+    from console.widgets.panels import LinksPanel
+    app = _app(core.address)
+    main = app.main_screen
+    assert any(c.title == "Record" for c in app.get_system_commands(main))  # the palette entry
+    async with app.run_test(size=SIZE) as pilot:
+        assert await _until(pilot, lambda: main.core_state == "ok")
+        assert main.telemetry["recorder"] is None
+        await press(pilot, "R")
+        assert await _until(pilot, lambda: (main.last_ack or {}).get("op") == "record")
+        assert main.last_ack["ok"], main.last_ack
+        path = Path(main.last_ack["applied"]["path"])
+        assert path.parent == core.record_dir.resolve() and path.suffix == ".mcap"
+        assert f"recording to {path}" in main.message.plain
+        # the core's telemetry names the file and its size; the links panel shows them
+        assert await _until(pilot, lambda: ((main.telemetry or {}).get("recorder") or {}).get("frames", 0) >= 2, 20)
+        rec = main.telemetry["recorder"]
+        assert rec["path"] == str(path) and rec["bytes"] > 0 and rec["dropped"] == 0
+        links = app.query_one(LinksPanel).text.plain
+        assert f"REC {path.name} {rec['bytes'] / 1e6:.1f} MB  0 dropped" in links
+        await press(pilot, "R")
+        assert await _until(pilot, lambda: (main.last_ack or {}).get("op") == "record_stop")
+        assert main.last_ack["ok"] and main.last_ack["applied"]["path"] == str(path)
+        assert await _until(pilot, lambda: main.telemetry["recorder"] is None)
+        assert "REC " not in app.query_one(LinksPanel).text.plain
+        summary = None
+
+        def closed():
+            nonlocal summary
+            summary = _closed_recording(path)
+            return summary is not None
+        assert await _until(pilot, closed, 10), "the core did not finish the file"
+        await app.action_quit()
+    with open(path, "rb") as fh:
+        msgs = [(ch.topic, json.loads(m.data)) for _, ch, m in make_reader(fh).iter_messages()]
+    topics = {t for t, _ in msgs}
+    assert {"/sonarservo/config", "/sonarservo/tick", "/sonarservo/in/sonar", "/sonarservo/fix"} <= topics
+    assert summary.statistics.message_count == len(msgs)
+    ops = [d["command"]["op"] for t, d in msgs if t == "/sonarservo/journal/command"]
+    assert ops[0] == "record" and ops[-1] == "record_stop"
+
+
+def test_a_console_cannot_make_the_core_record_outside_its_folder(core, tmp_path):
+    for bad in (str(tmp_path / "x.mcap"), "../x.mcap", ".hidden.mcap", "x.txt", 7):
+        ack = core.probe.command({"op": "record", "path": bad}, timeout_s=5)
+        assert not ack["ok"] and ack["error"].startswith(f"path: the core records only into {core.record_dir}")
+    assert not list(tmp_path.iterdir()) and not (core.record_dir.parent / "x.mcap").exists()
+    assert core.probe.command({"op": "record_stop"}, timeout_s=5) == {
+        "ok": False, "op": "record_stop", "error": "not recording"}

@@ -13,6 +13,7 @@ rows only; within the 30 % budget, so the panels use Textual's own rendering.
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass
 
 from rich.cells import cell_len
@@ -374,7 +375,9 @@ class LinksPanel(TextPanel):
     Below the link table, three timing lines with the same columns (mean, p99, max in ms):
     the engine's loop period (link time) with its rate, its compute time with the overrun
     count, and the core's wall-clock tick period. A down or stale link's detail is cut to
-    the panel's width, so no line wraps (64 columns suffice).
+    the panel's width, so no line wraps (64 columns suffice). While the core records (the
+    telemetry's ``recorder`` block), a REC line under the links names the file, its size on
+    disk and the items dropped.
     """
 
     telemetry: reactive[dict | None] = reactive(None, repaint=False)
@@ -402,6 +405,18 @@ class LinksPanel(TextPanel):
                     detail = detail[:room - 1] + "\u2026"
                 t.append(f" {detail}", style="red")
             t.append("\n")
+        rec = (tel or {}).get("recorder")
+        if rec:  # the core's recording under way: file, size, drops
+            t.append("REC ", style="bold red")
+            size = rec.get("bytes")
+            tail = (f" {fmt(None if size is None else size / 1e6, '.1f')} MB"
+                    f"  {rec.get('dropped', 0)} dropped")
+            name = os.path.basename(str(rec.get("path", "")))
+            room = width - 4 - cell_len(tail) - 1
+            if cell_len(name) > room:
+                name = name[:max(room - 1, 0)] + "\u2026"
+            t.append(name, style="bold")
+            t.append(tail + "\n", style="bold red" if rec.get("dropped") or rec.get("error") else "")
         lp = (tel or {}).get("loop") or {}
         sv = (tel or {}).get("server") or {}
 
