@@ -20,7 +20,7 @@ SUBCOMMANDS = {
     "vehicle": ("sim.virtual", "main", "run a virtual vehicle that speaks the real device protocols"),
     "decode": ("core.protocols.decode", "main", "decode a device recording to JSON lines"),
     "export": ("core.export", "main", "write a JSON-lines dump (--record X.jsonl) as MCAP for Foxglove"),
-    "replay": ("core.recording.replay", "main", "re-run detection, fusion and control open loop on an MCAP recording"),
+    "replay": ("sonarservo.cli", "replay_main", "re-run detection, fusion and control on an MCAP recording (open loop, or --closed-loop in the simulator)"),
     "import": ("core.recording.oculus_import", "main", "wrap device data as a recording: import oculus FILE... OUT.mcap"),
     "identify": ("core.identify", "main", "fit the controller's model (added mass, damping, buoyancy) to an MCAP recording"),
 }
@@ -41,6 +41,17 @@ def core_main(argv: list[str]) -> int:
         from sim.serve import scenario_parts
         return scenario_parts(scenario, seed)
     return main(argv, sim_factory)
+
+
+def replay_main(argv: list[str]) -> int:
+    """``sonarservo replay``: :func:`core.recording.replay.main` with the simulator's closed
+    loop available (:func:`sim.experiments.replay.closed_loop`, imported only for it)."""
+    from core.recording.replay import main
+
+    def closed_loop(path, overrides):
+        from sim.experiments.replay import closed_loop as run
+        return run(path, overrides)
+    return main(argv, closed_loop)
 
 
 def _usage() -> str:

@@ -80,3 +80,45 @@ def test_real_oculus_pings_import_as_a_recording_and_replay_through_the_detector
     assert fix0["accepted"] and 0.6 <= fix0["x"] <= 1.0      # the real band at ~0.74 m
     blind = replay(inp, {"threshold": 250.0})
     assert blind["fixes"]["replayed"]["accepted"] == 0 and blind["fixes"]["changed"] >= 1
+
+
+def test_closed_loop_rerun_with_unchanged_parameters_reproduces_the_recorded_run_exactly(inputs):
+    from sim.experiments.replay import closed_loop
+    path, inp = inputs
+    rep = closed_loop(path)
+    assert rep["closed_loop"] and rep["scenario"] == "paper-calm" and rep["seed"] == 1
+    assert rep["exact"] and rep["ticks"] == 600 and rep["ticks_mode_differs"] == 0
+    rec, rp = rep["series"]["recorded"], rep["series"]["replayed"]
+    assert [r["tau"] for r in rec] == [r["tau"] for r in rp]
+    assert [r["estimate"] for r in rec] == [r["estimate"] for r in rp]
+    fr, fp = rep["series"]["fixes_recorded"], rep["series"]["fixes_replayed"]
+    assert len(fr) == len(fp) == 24 and [(f["x"], f["psi"]) for f in fr] == [(f["x"], f["psi"]) for f in fp]
+
+
+def test_closed_loop_rerun_with_a_changed_gain_moves_the_vehicle_differently(inputs):
+    from sim.experiments.replay import closed_loop
+    path, _ = inputs
+    base = closed_loop(path)
+    rep = closed_loop(path, {"kx": 1.4})
+    assert rep["set"] == {"kx": 1.4} and not rep["exact"]
+    # closed loop: the stiffer x loop changes the thrust, so the vehicle, so what the sonar saw
+    assert rep["differences"]["tau_X"]["max"] > 1.0
+    assert rep["differences"]["x"]["max"] > 0.01 and rep["differences"]["fix_x"]["max"] > 0.01
+    assert rep["fixes"]["changed"] > 10
+    assert rep["summary"]["ex_rms_m"] != base["summary"]["ex_rms_m"]
+
+
+def test_cli_closed_loop_reports_as_the_open_loop_replay(inputs):
+    path, _ = inputs
+    out = subprocess.run([sys.executable, "-m", "sonarservo", "replay", str(path), "--closed-loop",
+                          "--set", "kpsi=0.3", "--json", "-"], capture_output=True, text=True, cwd=REPO, timeout=300)
+    assert out.returncode == 0, out.stderr
+    rep = json.loads(out.stdout)
+    assert rep["closed_loop"] is True and rep["set"] == {"kpsi": 0.3} and rep["exact"] is False
+    assert set(rep["differences"]) == {"x", "psi", "z", "ydot", "tau_X", "tau_Y", "tau_Z", "tau_N", "fix_x", "fix_psi"}
+    bad = subprocess.run([sys.executable, "-m", "sonarservo", "replay", str(path), "--closed-loop",
+                          "--set", "kq=1"], capture_output=True, text=True, cwd=REPO, timeout=300)
+    assert bad.returncode == 2 and "--set kq: not a setpoint, gain or detector setting" in bad.stderr
+    wild = subprocess.run([sys.executable, "-m", "sonarservo", "replay", str(path), "--closed-loop",
+                           "--set", "kx=7"], capture_output=True, text=True, cwd=REPO, timeout=300)
+    assert wild.returncode == 2 and "--set: [gains] kx: 7 is out of bounds" in wild.stderr, wild.stderr

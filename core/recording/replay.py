@@ -1,6 +1,7 @@
 """``sonarservo replay``: detection, fusion and control re-run open loop on a recording.
 
-    sonarservo replay REC.mcap [--set KEY=VALUE ...] [--json PATH|-] [--csv PATH] [--plot PATH.png]
+    sonarservo replay REC.mcap [--closed-loop] [--set KEY=VALUE ...] [--json PATH|-] [--csv PATH]
+                      [--plot PATH.png]
 
 A fresh :class:`core.engine.Engine`, built from the recorded configuration, is driven by a
 :class:`ReplayLink` that hands it, tick by tick, the link time, armed state, samples and
@@ -360,7 +361,7 @@ def write_plot(path: str, rep: dict) -> None:
 
 def format_report(rep: dict) -> str:
     fx = rep["fixes"]
-    lines = [f"replayed {rep['ticks']} ticks ({rep['recorded_s']:.1f} s) in {rep['replay_wall_s']:.2f} s "
+    lines = [f"{'re-ran closed loop' if rep.get('closed_loop') else 'replayed'} {rep['ticks']} ticks ({rep['recorded_s']:.1f} s) in {rep['replay_wall_s']:.2f} s "
              f"({rep['x_real_time'] or 0:.0f}x real time){': exact' if rep['exact'] else ''}",
              f"fixes accepted/rejected: recorded {fx['recorded']['accepted']}/{fx['recorded']['rejected']}, "
              f"replayed {fx['replayed']['accepted']}/{fx['replayed']['rejected']}, changed {fx['changed']}",
@@ -375,9 +376,15 @@ def format_report(rep: dict) -> str:
     return "\n".join(lines)
 
 
-def main(argv: list[str] | None = None) -> int:
+def main(argv: list[str] | None = None, closed_loop: Any = None) -> int:
+    """``sonarservo replay``; ``closed_loop(path, overrides) -> report`` runs ``--closed-loop``
+    (:func:`sim.experiments.replay.closed_loop`, passed in by :mod:`sonarservo.cli`: the core
+    knows no simulator)."""
     ap = argparse.ArgumentParser(prog="sonarservo replay", description=__doc__.split("\n\n")[0])
     ap.add_argument("recording", help="an MCAP recording (--record X.mcap)")
+    ap.add_argument("--closed-loop", action="store_true",
+                    help="a simulator recording: re-run its scenario and seed closed loop with the "
+                         "--set changes (the thrust moves the simulated vehicle) and compare")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="a setpoint, gain or detector setting changed from the start (repeatable)")
     ap.add_argument("--json", metavar="PATH|-", help="the report as JSON ('-' = stdout)")
@@ -389,7 +396,12 @@ def main(argv: list[str] | None = None) -> int:
         for flag_, p in (("--json", args.json), ("--csv", args.csv), ("--plot", args.plot)):
             if p is not None and p != "-":
                 writable_file(flag_, p)
-        rep = replay(load_inputs(args.recording), parse_sets(args.set))
+        if args.closed_loop:
+            if closed_loop is None:
+                raise ReplayError("--closed-loop needs the simulator: run it as `sonarservo replay`")
+            rep = closed_loop(args.recording, parse_sets(args.set))
+        else:
+            rep = replay(load_inputs(args.recording), parse_sets(args.set))
     except (ReplayError, ValueError) as exc:
         print(f"sonarservo replay: {exc}", file=sys.stderr)
         return 2
