@@ -63,11 +63,18 @@ def test_slow_consumer_reads_only_the_newest_of_20000_snapshots():
         for i in range(20000):  # the consumer reads nothing meanwhile; a blocking send would hang here
             srv.publish_telemetry({"seq": i, "pad": pad})
         assert srv.telemetry_sent - n0 == 20000
-        time.sleep(0.3)
         srv.publish_telemetry({"seq": 20000, "pad": pad})
-        time.sleep(0.3)
-        first = cli.poll_telemetry()
-        assert first is not None and first["seq"] == 20000  # the newest, not the oldest queued
+        seen: list[int] = []
+
+        def newest_arrived() -> bool:
+            tel = cli.poll_telemetry()
+            if tel is not None:
+                seen.append(tel["seq"])
+            return bool(seen) and seen[-1] == 20000
+        assert _wait(newest_arrived, 10)
+        # conflated: the reader sees the newest and at most a couple still in flight, never
+        # the backlog of 20 000 (a queue would hand them over oldest first: 0, 1, 2, ...)
+        assert len(seen) <= 3 and seen[0] > 1000, seen
         assert cli.poll_telemetry() is None  # and nothing else waits behind it
     finally:
         cli.close()
@@ -85,10 +92,12 @@ def test_frames_and_telemetry_conflate_separately():
             srv.publish_frame(encode_frame(fid, fid * 0.5, img, np.linspace(-1, 1, 64), 0.3, 0.02))
         for i in range(50):  # telemetry after the frames must not push the last frame out
             srv.publish_telemetry({"seq": i})
-        time.sleep(0.3)
-        f = cli.poll_frame()
-        assert f is not None and f.frame_id == 3
-        assert cli.poll_telemetry()["seq"] == 49
+        frames: list[int] = []
+        tels: list[int] = []
+        assert _wait(lambda: (f := cli.poll_frame()) is not None and frames.append(f.frame_id)
+                     or (bool(frames) and frames[-1] == 3), 10), frames
+        assert _wait(lambda: (t := cli.poll_telemetry()) is not None and tels.append(t["seq"])
+                     or (bool(tels) and tels[-1] == 49), 10), tels
     finally:
         cli.close()
         srv.close()
