@@ -45,3 +45,13 @@ class FakeClock:
         with self._lock:
             self._t += float(dt)
             return self._t
+
+
+def free_udp_port() -> int:
+    """A UDP port on 127.0.0.1 that was free a moment ago (for a MAVLink endpoint in a test)."""
+    import socket
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port

@@ -8,7 +8,6 @@ The ground station is sysid 255, compid 230 (MAVProxy's defaults); every port is
 """
 from __future__ import annotations
 
-import socket
 import threading
 import time
 
@@ -19,15 +18,7 @@ from core.drivers.mavlink import mavlink, mavlink2_connection
 from sim.virtual import MavlinkVehicle
 from sim.virtual.autopilot import DEFAULT_RATES_HZ, PARAMS
 
-from helpers import FakeClock, wait_for
-
-
-def free_udp_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
+from helpers import FakeClock, free_udp_port, wait_for
 
 
 def ground_station(port: int):

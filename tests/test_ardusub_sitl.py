@@ -28,7 +28,7 @@ import pytest
 from core.drivers import LinkError
 from core.drivers.mavlink import ManualScaling, MavlinkAutopilot, mavlink, mavlink2_connection
 
-from helpers import wait_for
+from helpers import free_udp_port, wait_for
 
 SITL_DIR = os.environ.get("ARDUSUB_SITL", "")
 ROOT = Path(__file__).resolve().parents[1]
@@ -40,14 +40,6 @@ pytestmark = pytest.mark.skipif(
 
 #: What the link file would say for a BlueROV2-like vehicle: force at full stick, gain 1.
 SCALING = ManualScaling(X_full=40.0, Y_full=40.0, Z_full=40.0, N_full=8.0)
-
-
-def free_udp_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
 
 
 def port_busy(port: int) -> bool:

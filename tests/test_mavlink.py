@@ -4,8 +4,6 @@ Real pymavlink on both ends over UDP loopback (docs/PROTOCOLS.md §5).
 """
 from __future__ import annotations
 
-import os
-import socket
 import subprocess
 import sys
 import time
@@ -19,15 +17,7 @@ from core.drivers.mavlink import (ManualScaling, MavlinkAutopilot, load_signing_
                                   mavlink2_connection)
 from sim.virtual import MavlinkVehicle
 
-from helpers import FakeClock, wait_for
-
-
-def free_udp_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
+from helpers import FakeClock, free_udp_port, wait_for
 
 
 @pytest.fixture
