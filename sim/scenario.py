@@ -578,7 +578,7 @@ def build(sc: Scenario, seed: int | None = None):
     from sim.link import SimLink
     from sim.params import make_params
     from sim.simulator import Simulator
-    from sim.world import Current, World
+    from sim.world import Current
 
     seed = sc.seed if seed is None else int(seed)
     ss_model, ss_sim = np.random.SeedSequence(seed).spawn(2)

@@ -247,7 +247,6 @@ def hull_contact(world: World, eta: np.ndarray, radius_m: float = HULL_RADIUS_M,
     """
     reach = half_axis_m + radius_m
     x, y = float(eta[0]), float(eta[1])
-    p = np.array([x, y])
     best: Contact | None = None
     pts = None
     for i, w in enumerate(world.walls):

@@ -19,7 +19,7 @@ import time
 from core.drivers import SampleBuffer
 from core.drivers.serial_port import SerialPort
 from core.protocols import DecodeError
-from core.protocols.keller import (CH_P1, CH_TOB1, EXC_NOT_INITIALISED, F48_INIT, F73_READ_FLOAT,
+from core.protocols.keller import (CH_P1, CH_TOB1, EXC_NOT_INITIALISED, F73_READ_FLOAT,
                                    KellerReply, KellerStream, encode_f48_request, encode_f73_request,
                                    to_depth_sample)
 from core.validate import bounded, integer

@@ -40,7 +40,7 @@ import numpy as np
 from core.recorder import jsonable
 from core.recording import codec
 from core.recording import schemas as S
-from core.recording.reader import Message, RecordingReadError, read_recording
+from core.recording.reader import RecordingReadError, read_recording
 
 QUANTITIES = ("x", "psi", "z", "ydot", "tau_X", "tau_Y", "tau_Z", "tau_N", "fix_x", "fix_psi")
 

@@ -13,7 +13,7 @@ from core.validate import bounded, parse_number, positive
 from sim.experiments.executor import Executor, ExecutorError
 from sim.experiments.tune.report import (defaults_text, ranked_table, write_defaults, write_plots,
                                          write_trials_csv)
-from sim.experiments.tune.search import (SAMPLERS, TuneError, TuneSpec, count_complete, defaults_trial,
+from sim.experiments.tune.search import (SAMPLERS, TuneSpec, count_complete, defaults_trial,
                                          open_study, ranked, run_study,
                                          with_model_error)
 from sim.experiments.tune.space import parse_params
