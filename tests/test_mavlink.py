@@ -403,12 +403,17 @@ def test_attitude_and_scaled_pressure2_become_samples(pair):
     t0 = time.monotonic()
     veh.publish(0.05, -0.1, 1.2, 0.0, 0.0, 0.3, depth_m=0.75)
     got = []
-    assert wait_for(lambda: got.extend(ap.drain()) or any(isinstance(s, DepthSample) for s in got), 1.0)
-    att = next(s for s in got if isinstance(s, AttitudeSample))
-    dep = next(s for s in got if isinstance(s, DepthSample))
-    assert (att.phi, att.theta, att.psi) == pytest.approx((0.05, -0.1, 1.2), abs=1e-6)  # f32 on the wire
-    # press_abs hPa (f32) -> depth with the same rho and p_atm: ~1 mm
-    assert dep.z == pytest.approx(0.75, abs=2e-3)
+
+    def published(s) -> bool:  # the vehicle also streams its own periodic ATTITUDE: skip those
+        if isinstance(s, AttitudeSample):  # f32 on the wire
+            return (s.phi, s.theta, s.psi) == pytest.approx((0.05, -0.1, 1.2), abs=1e-6)
+        # press_abs hPa (f32) -> depth with the same rho and p_atm: ~1 mm
+        return isinstance(s, DepthSample) and s.z == pytest.approx(0.75, abs=2e-3)
+    assert wait_for(lambda: got.extend(ap.drain()) or (
+        any(published(s) for s in got if isinstance(s, AttitudeSample))
+        and any(published(s) for s in got if isinstance(s, DepthSample))), 2.0), got[-4:]
+    att = next(s for s in got if isinstance(s, AttitudeSample) and published(s))
+    dep = next(s for s in got if isinstance(s, DepthSample) and published(s))
     assert t0 <= att.t <= time.monotonic() and t0 <= dep.t  # stamped on arrival
 
 
