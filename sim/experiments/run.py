@@ -52,9 +52,8 @@ from core.fossen import wrap
 from core.recorder import jsonable
 from core.recording import open_recorder
 from core.validate import bounded, frame_every, writable_file
-from core.fossen import SONAR_LEVER_ARM, J1
 from sim.scenario import ScenarioError, build, load_scenario
-from sim.truth import true_wall_state
+from sim.truth import followed_wall, sonar_xy, true_wall_state
 
 #: the per-segment metrics, the same fields as the run's
 SEGMENT_FIELDS = ("ex_max_m", "epsi_max_deg", "ez_max_m", "eydot_max_mps", "ex_rms_m",
@@ -166,14 +165,9 @@ def _run(scenario: Any, seed: int | None, duration: float | None, record: str | 
     world = simulator.world
     walls = world.walls
 
-    def sonar_xy(eta) -> np.ndarray:
-        return np.asarray(eta[0:2]) + (J1(*eta[3:6]) @ np.asarray(SONAR_LEVER_ARM))[:2]
-
     def wall_of(eta):
-        """The wall scored: the only one, or the one faced most squarely."""
-        if len(walls) == 1:
-            return walls[0]
-        return world.facing_wall(sonar_xy(eta), float(eta[5])) or walls[0]
+        """The wall scored (:func:`sim.truth.followed_wall`)."""
+        return followed_wall(world, eta)
 
     def truth() -> dict:
         x, psi, z, _ = true_wall_state(simulator.eta, simulator.nu, wall_of(simulator.eta))
