@@ -291,6 +291,7 @@ class Engine:
         # before the first tick (e.g. at t = 0, delivered after the sonar latency) can be used
         self.estimate = self.fusion.propagate(self.t)
         self._samples_tick = {"dvl": 0, "gyro": 0, "attitude": 0, "depth": 0, "sonar": 0}
+        self._depth_alert_t = -math.inf  # refused depth samples are reported every 10 s at most
 
     # ----------------------------------------------------------------------------------------
     # helpers
@@ -309,6 +310,15 @@ class Engine:
         self.alerts.append({"t": self.t, "level": level, "text": text})
         if self.recorder is not None:
             self.recorder.write("alert", self.t, {"level": level, "text": text})
+
+    def _depth_refused(self, t: float, jumped: bool) -> None:
+        """Report the depth gate's refusals (every 10 s at most) and any depth step taken."""
+        if jumped:
+            self._alert("warning", self.fusion.last_depth_refusal)
+        elif t - self._depth_alert_t >= 10.0:
+            self._depth_alert_t = t
+            self._alert("info", f"{self.fusion.last_depth_refusal} "
+                                f"({self.fusion.depth_refused} so far)")
 
     def _set_mode(self, mode: str, reason: str) -> None:
         if mode == self.mode and reason == self.mode_reason:
@@ -373,7 +383,9 @@ class Engine:
                 if s.valid:
                     nav_t["dvl"] = s.t
             elif typ is DepthSample:
-                fu.on_depth(s)
+                jumps = fu.depth_jumps
+                if not fu.on_depth(s) or fu.depth_jumps != jumps:
+                    self._depth_refused(t, fu.depth_jumps != jumps)
                 counts["depth"] += 1
                 nav_t["depth"] = s.t
             elif typ is SonarFrame:
@@ -1019,6 +1031,7 @@ class Engine:
             "loop": self.stats.summary(self.config.control_rate_hz),
             "links": links, "alerts": list(self.alerts), "frame_id": self.frame_id,
             "fixes_accepted": self.fixes_accepted, "fixes_rejected": self.fixes_rejected,
+            "depth_refused": self.fusion.depth_refused,
             "truth": truth, "consistency": {k: (_f(v) if isinstance(v, float) else v)
                                             for k, v in self.consistency.summary().items()},
             "situation": self.situation(), "tuning": self.tuning.telemetry(),

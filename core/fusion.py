@@ -26,6 +26,12 @@ motion in waves) and ``sigma_r`` = 0.05 deg/s (gyro), :class:`WallEstimator`'s
 ``dr_sigma_v_mps`` and ``dr_sigma_r_deg_s``. The detector's innovation gate judges each fix
 against it; :class:`ConsistencyMonitor` watches the mean normalised innovation.
 
+Depth: a depth sample is taken as it comes unless it jumps from the last accepted one by
+more than ``depth_gate_m + depth_rate_max_mps * dt`` (a vehicle cannot change depth faster
+than that; a pressure sensor's spike or a garbled frame can): such a sample is refused and
+counted. If every sample is refused for ``depth_reacquire_s`` the depth really moved (a
+sensor re-zeroed, a fast dive): the newest sample is accepted and the jump reported.
+
 Timing: every control tick :meth:`WallEstimator.propagate` integrates from the previous
 tick with the trapezoidal rule on the latest sensor values and keeps a short history of
 (tick time, inputs, state). A fix captured at ``fix.t`` and delivered later restarts the
@@ -184,12 +190,22 @@ class WallEstimator:
         Velocity error held over dead reckoning, m/s (the growth of ``var_x``).
     dr_sigma_r_deg_s : float
         Yaw-rate error held over dead reckoning, deg/s (the growth of ``var_psi``).
+    depth_gate_m : float
+        A depth sample within this of the last accepted one (plus the rate allowance) is
+        accepted, m.
+    depth_rate_max_mps : float
+        The fastest the vehicle's depth can change, m/s (the gate widens by it per second
+        since the last accepted sample).
+    depth_reacquire_s : float
+        After this long with every depth sample refused, the newest is accepted, s.
     """
 
     def __init__(self, lever_arm: tuple[float, float, float] = SONAR_LEVER_ARM, *,
                  dvl_hold_s: float = 1.0, gyro_timeout_s: float = 0.5,
                  max_fix_age_s: float = 5.0, history_s: float = 3.0,
-                 dr_sigma_v_mps: float = 0.01, dr_sigma_r_deg_s: float = 0.05) -> None:
+                 dr_sigma_v_mps: float = 0.01, dr_sigma_r_deg_s: float = 0.05,
+                 depth_gate_m: float = 0.15, depth_rate_max_mps: float = 1.0,
+                 depth_reacquire_s: float = 1.0) -> None:
         la = np.asarray(lever_arm, dtype=float)
         if la.shape != (3,) or not np.all(np.isfinite(la)):
             raise ValueError(f"lever_arm: expected 3 finite numbers (m), got {lever_arm!r}")
@@ -199,6 +215,13 @@ class WallEstimator:
                 raise ValueError(f"{name}: {v!r} must be a positive number of seconds")
         self.dr_sigma_v_mps = positive("dr_sigma_v_mps", dr_sigma_v_mps)
         self.dr_sigma_r = math.radians(positive("dr_sigma_r_deg_s", dr_sigma_r_deg_s))
+        self.depth_gate_m = positive("depth_gate_m", depth_gate_m)
+        self.depth_rate_max_mps = positive("depth_rate_max_mps", depth_rate_max_mps)
+        self.depth_reacquire_s = positive("depth_reacquire_s", depth_reacquire_s)
+        self._depth_refused_since: float | None = None  # first refusal of the current run
+        self.depth_refused = 0
+        self.depth_jumps = 0  # depth steps taken after depth_reacquire_s of refusals
+        self.last_depth_refusal = ""
         self._fix_var = (math.inf, math.inf)
         self.lever_arm = (float(la[0]), float(la[1]), float(la[2]))
         self.dvl_hold_s = float(dvl_hold_s)
@@ -235,10 +258,42 @@ class WallEstimator:
         if math.isfinite(s.phi) and math.isfinite(s.theta):
             self._att = s
 
-    def on_depth(self, s: DepthSample) -> None:
-        """Latest-value intake of the depth of CO."""
-        if math.isfinite(s.z):
+    def on_depth(self, s: DepthSample) -> bool:
+        """Intake of the depth of CO, gated against the last accepted sample.
+
+        Returns
+        -------
+        bool
+            False when the sample is refused (non-finite, or a jump no vehicle makes: see
+            the module docstring); ``last_depth_refusal`` then says why.
+        """
+        if not math.isfinite(s.z):
+            self.depth_refused += 1
+            self.last_depth_refusal = f"depth {s.z!r} is not a number"
+            return False
+        last = self._depth
+        if last is None:
             self._depth = s
+            return True
+        jump = s.z - last.z
+        allowed = self.depth_gate_m + self.depth_rate_max_mps * max(0.0, s.t - last.t)
+        if abs(jump) <= allowed:
+            self._depth = s
+            self._depth_refused_since = None
+            return True
+        if self._depth_refused_since is None:
+            self._depth_refused_since = float(s.t)
+        if s.t - self._depth_refused_since >= self.depth_reacquire_s:
+            self.last_depth_refusal = (f"depth moved {jump:+.2f} m and stayed for "
+                                       f"{s.t - self._depth_refused_since:.1f} s: taken")
+            self.depth_jumps += 1
+            self._depth = s
+            self._depth_refused_since = None
+            return True
+        self.depth_refused += 1
+        self.last_depth_refusal = (f"depth sample {jump:+.2f} m from the last accepted one "
+                                   f"(gate {allowed:.2f} m) refused")
+        return False
 
     # ---------------------------------------------------------------------- inputs
     def _dvl_velocity(self, t: float) -> tuple[tuple[float, float, float], bool, str]:

@@ -463,3 +463,15 @@ def test_a_console_cannot_make_the_core_record_outside_its_folder(core, tmp_path
     assert not list(tmp_path.iterdir()) and not (core.record_dir.parent / "x.mcap").exists()
     assert core.probe.command({"op": "record_stop"}, timeout_s=5) == {
         "ok": False, "op": "record_stop", "error": "not recording"}
+
+
+def test_links_panel_counts_the_depth_samples_the_fusion_refused():
+    from console.widgets.panels import LinksPanel
+    panel = LinksPanel()
+    links = {"depth": {"rate_hz": 10.0, "age_s": 0.05, "decode_errors": 0},
+             "dvl": {"rate_hz": 5.0, "age_s": 0.1, "decode_errors": 0}}
+    panel.set_reactive(LinksPanel.telemetry, {"links": links, "depth_refused": 7})
+    rows = panel.make_text().plain.split("\n")
+    assert rows[1].split()[-3:] == ["ok", "7", "refused"] and rows[2].split()[-1] == "ok"
+    panel.set_reactive(LinksPanel.telemetry, {"links": links, "depth_refused": 0})
+    assert "refused" not in panel.make_text().plain

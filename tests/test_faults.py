@@ -157,3 +157,9 @@ def test_a_fault_written_as_toml_reads_back_the_same():
                           "mode": "stuck", "rearm_after_s": 1.0}], 75.0)
     sc = parse_scenario(BASE + "\n" + f.as_toml() + "\n", "t", "t")
     assert sc.faults == (f,)
+
+
+def test_depth_spikes_of_1m_are_refused_and_depth_error_stays_under_1cm(runs):
+    # the fusion's depth gate (core.fusion): without it the same run held 10.4 cm of error
+    s = runs["depth_spikes"]
+    assert s["ez_max_m"] < 0.01, s["ez_max_m"]

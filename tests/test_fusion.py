@@ -330,3 +330,40 @@ def test_consistency_monitor_alerts_when_fixes_keep_disagreeing():
     for _ in range(10):
         mon.add(1.5)                                  # consistent again (mean 2 expected)
     assert not mon.alert and mon.mean == 1.5
+
+
+def _depth_run(est: WallEstimator, zs, t0: float = 0.0, dt: float = 0.1) -> list[bool]:
+    return [est.on_depth(DepthSample(t0 + i * dt, z)) for i, z in enumerate(zs)]
+
+
+def test_depth_spike_of_1m_refused_and_depth_kept():
+    est = WallEstimator()
+    taken = _depth_run(est, [2.0, 2.01, 3.01, 2.02, 1.02, 2.03])
+    assert taken == [True, True, False, True, False, True]
+    assert est.depth_refused == 2 and est.depth_jumps == 0
+    assert "-1.00 m from the last accepted one" in est.last_depth_refusal
+    assert est.propagate(0.5).z == 2.03
+
+
+def test_depth_gate_widens_by_the_rate_allowance_since_the_last_accepted_sample():
+    # gate 0.15 m + 1 m/s: after a 0.5 s gap a 0.6 m move is possible (0.65 m allowed)
+    est = WallEstimator()
+    assert est.on_depth(DepthSample(0.0, 2.0))
+    assert est.on_depth(DepthSample(0.5, 2.6))
+    assert not est.on_depth(DepthSample(0.6, 2.9))  # 0.3 m in 0.1 s: over 0.25 m
+
+
+def test_depth_that_really_steps_is_taken_after_1s_of_refusals():
+    est = WallEstimator()
+    taken = _depth_run(est, [2.0] * 5 + [4.0] * 15)  # a sensor re-zeroed: +2 m for good
+    first = taken.index(True, 5)
+    assert first == 15  # 10 refusals at 10 Hz = 1.0 s, then the step is taken
+    assert all(taken[first:]) and est.depth_jumps == 1 and est.depth_refused == 10
+    assert "stayed for 1.0 s: taken" in est.last_depth_refusal
+
+
+def test_non_finite_depth_refused_with_its_reason():
+    est = WallEstimator()
+    assert not est.on_depth(DepthSample(0.0, math.nan))
+    assert "not a number" in est.last_depth_refusal
+    assert math.isnan(est.propagate(0.0).z)

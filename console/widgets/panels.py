@@ -404,6 +404,9 @@ class LinksPanel(TextPanel):
                 if cell_len(detail) > room:
                     detail = detail[:room - 1] + "\u2026"
                 t.append(f" {detail}", style="red")
+            elif name == "depth" and (tel or {}).get("depth_refused") and room > 12:
+                refused = f" {tel['depth_refused']} refused"  # the fusion's depth gate
+                t.append(refused if cell_len(refused) <= room else " refused", style="yellow")
             t.append("\n")
         rec = (tel or {}).get("recorder")
         if rec:  # the core's recording under way: file, size, drops
