@@ -5,12 +5,15 @@
     sonarservo console [--scenario NAME|FILE] [--link LINK.toml] [--connect ADDRESS]
                        [--authkey-file F] [--speed S] [--no-arm] [--seed N]
                        [--record PATH] [--record-frames N] [--record-dir DIR]
+    sonarservo console --replay REC.mcap [--speed S]
 
 Without ``--connect`` it first starts an embedded core (``sonarservo core`` in a process of
 its own, :func:`core.server.start_core_process`) on the simulator (scenario ``paper-calm``,
 paced to the wall clock, ``--speed`` faster; armed unless ``--no-arm``) or on ``--link``
 hardware (always disarmed), and only then the Textual app. The app renders telemetry and sends
 commands over :mod:`core.channel`; it computes nothing and never touches hardware.
+With ``--replay`` it starts no core: a :class:`core.recording.player.RecordingPlayer` plays the
+recording back and :class:`console.replay_screen.ReplayScreen` shows it, read-only.
 
 The pieces: :class:`ConsoleApp` (here) owns the link to the core: it polls it and posts what
 arrives (:mod:`console.messages`) to :class:`console.main_screen.MainScreen`, which holds the
@@ -67,6 +70,11 @@ class ConsoleApp(App):
         Poll ``client`` (False: a replay posts the messages itself).
     owns_client : bool
         Close ``client`` when the app ends.
+    replay : RecordingPlayer or None
+        Replay mode: the player is the client, polled by :meth:`poll_replay`; no command is
+        ever queued (each is refused on the screen, read-only).
+    replay_note : str
+        Replay mode: what the transport bar says about the recording.
     """
 
     CSS_PATH = "console.tcss"
@@ -75,8 +83,10 @@ class ConsoleApp(App):
     BINDINGS = [Binding("ctrl+x", "stop", "STOP", priority=True, show=False, id="stop")]
 
     def __init__(self, client: Any, address: str = "", core_proc: Any = None,
-                 core_log: str | None = None, poll: bool = True, owns_client: bool = False):
+                 core_log: str | None = None, poll: bool = True, owns_client: bool = False,
+                 replay: Any = None, replay_note: str = ""):
         super().__init__()
+        self.replay = replay
         self.client = client
         self.owns_client = owns_client
         self.address = address
@@ -84,7 +94,13 @@ class ConsoleApp(App):
         self.core_log = core_log
         self._poll_enabled = poll
         self.commands = CommandQueue()
-        self.main_screen = MainScreen(address)
+        if replay is not None:
+            from console.replay_screen import ReplayScreen
+            self.main_screen: MainScreen = ReplayScreen(replay, replay_note)
+            self.title = f"REPLAY {Path(replay.path).name}"
+            self._replay_gen = -1
+        else:
+            self.main_screen = MainScreen(address)
         self._core_heard = False  # telemetry since the start, or since the core was lost
         self._core_exit_reported = False
         self._command_worker: Worker | None = None
@@ -93,6 +109,10 @@ class ConsoleApp(App):
         return self.main_screen
 
     def on_mount(self) -> None:
+        if self.replay is not None:  # read-only: no command worker, the player polled
+            if self._poll_enabled:
+                self.set_interval(POLL_S, self.poll_replay)
+            return
         self._command_worker = self.send_commands()
         if self._poll_enabled:
             self.set_interval(POLL_S, self.poll_core)
@@ -116,9 +136,29 @@ class ConsoleApp(App):
             self._core_exit_reported = True
             screen.post_message(CoreExited(proc.returncode, self.core_log))
 
+    def poll_replay(self) -> None:
+        """Timer (replay mode): post the player's frame and the snapshots a live core would
+        have published since the last poll (after a jump, first a rewind of the plots)."""
+        from console.replay_screen import ReplayRewound
+        screen, player = self.main_screen, self.replay
+        if player.generation != self._replay_gen:
+            self._replay_gen = player.generation
+            if player.generation:
+                screen.post_message(ReplayRewound())
+        frame = player.poll_frame()
+        if frame is not None:
+            screen.post_message(FrameReceived(frame))
+        for tel in player.poll_telemetry_since():
+            screen.post_message(TelemetryReceived(tel))
+        screen.show_transport()
+
     # ------------------------------------------------------------------ screen -> core
     def send_command(self, cmd: dict) -> None:
-        """Queue ``cmd`` for the command worker (STOP ahead of anything queued)."""
+        """Queue ``cmd`` for the command worker (STOP ahead of anything queued); in replay
+        mode refused on the screen, never queued."""
+        if self.replay is not None:
+            self.main_screen.read_only(cmd)
+            return
         self.commands.put(cmd)
 
     @work(thread=True, name="commands", group="commands", exit_on_error=False)
@@ -136,6 +176,9 @@ class ConsoleApp(App):
             self.main_screen.post_message(CommandAnswered(cmd, ack))
 
     def action_stop(self) -> None:
+        if self.replay is not None:
+            self.main_screen.read_only({"op": "stop"})
+            return
         self.send_command({"op": "stop"})
         self.main_screen.stop_sent()
 
@@ -184,7 +227,41 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--record-frames", metavar="N", default=None,
                    help="the embedded core's MCAP recordings keep every Nth sonar frame (default 1 = "
                         "every frame, which replay needs; 0 = none)")
+    p.add_argument("--replay", metavar="REC.mcap",
+                   help="play a recording back, read-only (no core; --speed 0.1 to 10 the start speed; "
+                        "docs/RECORDINGS.md 'Replay in the console')")
     return p
+
+
+def replay_main(args: argparse.Namespace, fail) -> int:
+    """``--replay``: the console on a recording (:class:`core.recording.player.RecordingPlayer`)."""
+    from core.recording.player import RecordingPlayer, check_speed
+    from core.recording.reader import RecordingReadError
+    clash = [f for f, v in (("--connect", args.connect), ("--scenario", args.scenario), ("--link", args.link),
+                            ("--record", args.record), ("--record-dir", args.record_dir),
+                            ("--record-frames", args.record_frames), ("--seed", args.seed),
+                            ("--no-arm", args.no_arm), ("--authkey-file", args.authkey_file)) if v]
+    if clash:
+        return fail(f"--replay plays a recording back, with no core: not with {', '.join(clash)}")
+    try:
+        speed = check_speed(args.speed)
+    except ValueError as e:
+        return fail(f"--speed: {e}")
+    try:
+        player = RecordingPlayer(args.replay)
+    except RecordingReadError as e:
+        return fail(f"--replay: {e}")
+    except (ValueError, KeyError, TypeError) as e:  # a recording whose messages do not hold what they should
+        return fail(f"--replay: {args.replay}: not a readable sonarservo recording ({type(e).__name__}: {e})")
+    player.set_speed(speed)
+    notes = [] if player.has_frames else ["no frames recorded: the fan shows the returns and the line only"]
+    if player.cut:
+        notes.append(f"file cut short: {player.cut}")
+    player.play()
+    app = ConsoleApp(player, f"REPLAY {Path(args.replay).name}", poll=True, owns_client=True,
+                     replay=player, replay_note="; ".join(notes))
+    app.run()
+    return 0
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -194,6 +271,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"sonarservo console: {msg}", file=sys.stderr)
         return 2
 
+    if args.replay:
+        return replay_main(args, fail)
     if args.connect and (args.scenario or args.link or args.record or args.record_frames is not None
                          or args.record_dir):
         return fail("--connect attaches to a running core: no --scenario/--link/--record/--record-frames/"

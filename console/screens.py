@@ -37,7 +37,8 @@ def key_label(key: str) -> str:
     """Readable key names: 'ctrl+x' -> 'Ctrl+X', 'question_mark' -> '?'."""
     names = {"question_mark": "?", "plus": "+", "minus": "-", "equals_sign": "=",
              "left_square_bracket": "[", "right_square_bracket": "]", "enter": "Enter",
-             "escape": "Esc", "up": "\u2191", "down": "\u2193"}
+             "escape": "Esc", "up": "\u2191", "down": "\u2193", "left": "\u2190", "right": "\u2192",
+             "space": "Space", "full_stop": ".", "comma": ","}
     out = []
     for k in key.split(","):
         k = k.strip()
