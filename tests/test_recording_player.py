@@ -1,0 +1,192 @@
+"""The recording player behind the console's replay mode: a real MCAP recording (the project's
+writer on a real engine and simulator in lockstep) played on an injected clock, no Textual."""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from helpers import FakeClock, wait_for
+
+from core.recording.player import RecordingPlayer, check_speed, parse_time
+from core.recording.reader import RecordingReadError, read_recording
+
+#: the recording: armed at 0 s, kx set to 1.2 at KX_AT_S, SECONDS in all
+KX_AT_S, SECONDS = 3.0, 5.0
+
+
+def write_recording(path: Path, frame_every: int = 1, seconds: float = SECONDS, chunks: bool = False) -> Path:
+    """paper-calm at seed 1 in lockstep, recorded by the core's MCAP writer: armed at 0 s,
+    kx 0.7 -> 1.2 at :data:`KX_AT_S` (or half way; an operator set, with its ack and the new
+    configuration). ``chunks``: the writer closes a chunk after every simulated second (the
+    run waits until it is on disk), as a real-time core's writer does every 0.5 s."""
+    from core.clock import run_lockstep
+    from core.recording.writer import McapRecorder
+    from core.server import make_engine
+    from sim.serve import scenario_parts
+    parts = scenario_parts("paper-calm", 1)
+    rec = McapRecorder(path, frame_every=frame_every, lossless=True, flush_s=0.0 if chunks else 0.5)
+    engine = make_engine(parts, None, rec)
+    rec.attach(engine, {"scenario": "paper-calm", "seed": 1})
+    assert engine.command({"op": "arm"})["ok"]
+    at = KX_AT_S if seconds > KX_AT_S else seconds / 2
+
+    def run(duration: float) -> None:
+        for _ in range(int(round(duration)) if chunks else 0):
+            size = path.stat().st_size
+            run_lockstep(engine, parts.link, 1.0)
+            assert wait_for(lambda: path.stat().st_size > size, 10.0)  # a chunk closed, on disk
+        if not chunks:
+            run_lockstep(engine, parts.link, duration)
+
+    run(at)
+    assert engine.command({"op": "set", "key": "kx", "value": 1.2})["ok"]
+    run(seconds - at)
+    rec.close()
+    return path
+
+
+@pytest.fixture(scope="module")
+def recording(tmp_path_factory) -> Path:
+    return write_recording(tmp_path_factory.mktemp("player") / "run.mcap")
+
+
+@pytest.fixture
+def clock():
+    return FakeClock(100.0)
+
+
+def test_at_2x_one_second_of_clock_plays_two_seconds_of_recording(recording, clock):
+    p = RecordingPlayer(recording, clock=clock)
+    t0 = p.t
+    p.set_speed(2.0)
+    p.play()
+    clock.advance(1.0)
+    assert p.t == pytest.approx(t0 + 2.0)
+    assert p.telemetry()["t"] == pytest.approx(t0 + 2.0, abs=0.02)  # the tick at or before
+
+
+def test_paused_time_stands_still_and_play_stops_at_the_end(recording, clock):
+    p = RecordingPlayer(recording, clock=clock)
+    p.play()
+    clock.advance(1.5)
+    p.pause()
+    at = p.t
+    clock.advance(10.0)
+    assert p.t == at and not p.playing
+    p.set_speed(10)
+    p.play()
+    clock.advance(60.0)
+    assert p.t == p.end_s and not p.playing
+
+
+def test_speed_is_refused_outside_0_1_to_10x_with_the_value_named(recording, clock):
+    p = RecordingPlayer(recording, clock=clock)
+    for bad in (0.05, 11, "fast", math.nan):
+        with pytest.raises(ValueError, match="replay speed"):
+            p.set_speed(bad)
+    assert p.speed == 1.0
+    assert check_speed("0.1") == 0.1 and check_speed(10) == 10.0
+    seen = [p.faster(1) for _ in range(8)]
+    assert seen[-1] == 10.0 and seen[-2] == 10.0  # stays at the top
+    down = [p.faster(-1) for _ in range(9)]
+    assert down[-1] == 0.1 and min(down) == 0.1
+
+
+def test_seek_lands_on_the_frame_at_or_before_the_time_and_clamps(recording, clock):
+    p = RecordingPlayer(recording, clock=clock)
+    times = [p.frame(p._frame_t[k]).t for k in range(p.n_frames)]
+    assert p.n_frames >= 9 and times == sorted(times)
+    target = (times[4] + times[5]) / 2
+    assert p.seek(target) == target
+    assert p.frame().t == times[4] and p.frame().frame_id == 5
+    assert p.seek(times[5]) == times[5] and p.frame().t == times[5]
+    assert p.seek(-50.0) == p.start_s and p.seek(1e6) == p.end_s
+    with pytest.raises(ValueError, match="go to time 'abc'"):
+        parse_time("abc")
+    assert parse_time("1:15.5") == 75.5 and parse_time(" 12 ") == 12.0
+
+
+def test_step_moves_exactly_one_frame_and_stays_put_at_either_end(recording, clock):
+    p = RecordingPlayer(recording, clock=clock)
+    p.play()
+    p.seek(p._frame_t[0])
+    assert p.frame_index() == 0
+    assert p.step(-1) == p._frame_t[0] and p.frame_index() == 0  # back from the first: stays
+    assert not p.playing                                         # a step pauses
+    p.step(1)
+    assert p.frame_index() == 1 and p.t == p._frame_t[1]
+    p.step(1)
+    p.step(-1)
+    assert p.frame_index() == 1
+    p.seek(p.end_s)
+    last = p.frame_index()
+    p.step(1)
+    assert p.frame_index() == last == p.n_frames - 1
+
+
+def test_telemetry_and_frames_are_what_the_core_recorded(recording, clock):
+    rec = read_recording(recording)
+    ticks = {round(m.data["t"], 6): m.data for m in rec.topic("/sonarservo/tick")}
+    fixes = [m.data for m in rec.topic("/sonarservo/fix")]
+    p = RecordingPlayer(recording, clock=clock)
+    p.seek(2.5)
+    tel = p.telemetry()
+    tick = ticks[round(tel["t"], 6)]
+    assert tel["mode"] == tick["mode"] and tel["tau"] == tick["tau"] and tel["errors"] == tick["errors"]
+    assert tel["estimate"] == tick["estimate"]
+    assert tel["gains"]["kx"] == 0.7 and p.telemetry(KX_AT_S + 0.5)["gains"]["kx"] == 1.2
+    f = p.frame()
+    fix = next(x for x in fixes if x["t"] == f.fix["t"])  # the frame's own fix
+    assert f.fix["x"] == fix["x"] and f.fix["psi"] == fix["psi"] and f.fix["accepted"] == fix["accepted"]
+    assert np.array_equal(f.points, np.asarray(fix["points"]).reshape(-1, 2))
+    assert f.inliers.tolist() == fix["points_inlier"] and f.image.max() > 0
+    assert tel["fix"]["x"] == fix["x"] and tel["fixes_accepted"] == sum(
+        1 for x in fixes if x["accepted"] and x["t"] <= f.fix["t"])
+
+
+def test_poll_gives_each_snapshot_a_live_core_published_once(recording, clock):
+    p = RecordingPlayer(recording, clock=clock)
+    first = p.poll_telemetry_since()
+    assert len(first) == 1 and p.poll_telemetry_since() == []  # nothing new while paused
+    p.play()
+    clock.advance(1.0)
+    snaps = p.poll_telemetry_since()
+    ts = [s["t"] for s in snaps]
+    assert len(snaps) == 10 and ts == sorted(ts) and ts[-1] == pytest.approx(first[0]["t"] + 1.0, abs=0.02)
+    assert p.poll_frame() is not None and p.poll_frame() is None
+
+
+def test_a_recording_without_frames_gives_the_fixes_on_a_blank_fan(tmp_path, clock):
+    path = write_recording(tmp_path / "noframes.mcap", frame_every=0, seconds=2.0)
+    p = RecordingPlayer(path, clock=clock)
+    assert not p.has_frames and p.n_frames >= 3
+    p.seek(p.end_s)
+    f = p.frame()
+    assert f.image.max() == 0 and len(f.points) > 10 and f.fix["x"] is not None
+    assert f.range_max > float(np.hypot(f.points[:, 0], f.points[:, 1]).max())
+
+
+def test_unreadable_files_are_refused_naming_the_file_and_what_is_wrong(recording, tmp_path):
+    junk = tmp_path / "junk.mcap"
+    junk.write_text("not a recording\n")
+    with pytest.raises(RecordingReadError, match=r"junk\.mcap: not an MCAP recording"):
+        RecordingPlayer(junk)
+    head = tmp_path / "head.mcap"
+    head.write_bytes(recording.read_bytes()[:40])
+    with pytest.raises(RecordingReadError, match=r"head\.mcap: an MCAP file cut short"):
+        RecordingPlayer(head)
+    with pytest.raises(RecordingReadError, match=r"missing\.mcap: cannot read"):
+        RecordingPlayer(tmp_path / "missing.mcap")
+
+
+def test_a_file_cut_short_plays_up_to_its_last_complete_chunk(tmp_path, clock):
+    path = write_recording(tmp_path / "cut.mcap", seconds=4.0, chunks=True)
+    whole = RecordingPlayer(path, clock=clock)
+    cut = tmp_path / "cut_short.mcap"
+    cut.write_bytes(path.read_bytes()[: int(path.stat().st_size * 0.6)])
+    p = RecordingPlayer(cut, clock=clock)
+    assert p.cut and "ends early" in p.cut
+    assert p.start_s == whole.start_s and p.end_s < whole.end_s
