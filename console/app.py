@@ -145,6 +145,8 @@ class ConsoleApp(App):
             self._replay_gen = player.generation
             if player.generation:
                 screen.post_message(ReplayRewound())
+                if player.frame_index() < 0:  # back before the first frame: none shown
+                    screen.post_message(FrameReceived(None))
         frame = player.poll_frame()
         if frame is not None:
             screen.post_message(FrameReceived(frame))

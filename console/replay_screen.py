@@ -92,6 +92,8 @@ class ReplayScreen(MainScreen):
         super().__init__(f"REPLAY {self.name_shown}", **kw)
         self.note = note
         self.refused: list[dict] = []  # what the operator tried to send (nothing went out)
+        # the 'start' column: the recording's start, wherever the replay begins
+        self.set_reactive(MainScreen.start_values, self._params_of(player.params_at(player.start_s)))
 
     def on_mount(self) -> None:
         # Textual runs MainScreen.on_mount after this one (each class's handler, subclass first)

@@ -1,0 +1,215 @@
+"""The console's replay mode: the real Textual app under Pilot on a real recording (the core's
+MCAP writer on a lockstep engine), its player on an injected clock: the poll the app's timer
+makes is called by the test after moving the clock, so no test waits on the wall clock."""
+from __future__ import annotations
+
+import asyncio
+import functools
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from helpers import FakeClock
+from test_recording_player import KX_AT_S, write_recording
+
+from console.app import ConsoleApp, main
+from console.screens import HelpScreen
+from console.widgets.panels import PARAMS
+from core.recording.player import RecordingPlayer
+from core.recording.reader import read_recording
+
+SIZE = (160, 50)
+KX = [p.key for p in PARAMS].index("kx")
+
+
+def run_async(fn):
+    @functools.wraps(fn)
+    def wrapper(*a, **kw):
+        return asyncio.run(fn(*a, **kw))
+    return wrapper
+
+
+@pytest.fixture(scope="module")
+def recording(tmp_path_factory) -> Path:
+    return write_recording(tmp_path_factory.mktemp("console_replay") / "trial.mcap")
+
+
+def _app(path: Path, clock: FakeClock) -> ConsoleApp:
+    player = RecordingPlayer(path, clock=clock)
+    return ConsoleApp(player, "replay", poll=False, owns_client=True, replay=player)
+
+
+async def _poll(pilot) -> None:
+    """What the app's poll timer does, then let the screen take the messages."""
+    pilot.app.poll_replay()
+    await pilot.pause()
+    await pilot.pause()
+
+
+@run_async
+async def test_pausing_stops_the_time_and_space_plays_on(recording):
+    clock = FakeClock()
+    app = _app(recording, clock)
+    async with app.run_test(size=SIZE) as pilot:
+        screen, player = app.main_screen, app.replay
+        await pilot.press("space")  # play
+        clock.advance(2.0)
+        await _poll(pilot)
+        t_playing = screen.telemetry["t"]
+        assert t_playing == pytest.approx(player.start_s + 2.0, abs=0.02)
+        await pilot.press("space")  # pause
+        clock.advance(5.0)
+        await _poll(pilot)
+        assert screen.telemetry["t"] == t_playing and not player.playing
+        assert "PAUSED" in screen.transport.line.text.plain
+        await pilot.press("space")
+        clock.advance(1.0)
+        await _poll(pilot)
+        assert screen.telemetry["t"] == pytest.approx(t_playing + 1.0, abs=0.02)
+        assert "PLAYING" in screen.transport.line.text.plain
+
+
+@run_async
+async def test_step_keys_move_exactly_one_frame(recording):
+    app = _app(recording, FakeClock())
+    async with app.run_test(size=SIZE) as pilot:
+        screen, player = app.main_screen, app.replay
+        player.seek(2.0)
+        await _poll(pilot)
+        first = screen.fan.frame.frame_id
+        await pilot.press("full_stop")
+        await _poll(pilot)
+        assert screen.fan.frame.frame_id == first + 1
+        assert screen.telemetry["t"] == pytest.approx(screen.fan.frame.t, abs=0.02)
+        await pilot.press("full_stop", "comma", "comma", "comma")  # 2 on, 3 back
+        await _poll(pilot)
+        assert screen.fan.frame.frame_id == first - 1
+        await pilot.press("left")  # to the start, before the first frame: none shown
+        await _poll(pilot)
+        assert screen.fan.frame is None
+        await pilot.press("full_stop")
+        for _ in range(3):  # back from the first frame: stays on it
+            await pilot.press("comma")
+        await _poll(pilot)
+        assert screen.fan.frame.frame_id == 1 and "first frame" in screen.message.plain
+
+
+@run_async
+async def test_speed_keys_change_the_speed_within_0_1_to_10x(recording):
+    app = _app(recording, FakeClock())
+    async with app.run_test(size=SIZE) as pilot:
+        screen, player = app.main_screen, app.replay
+        await pilot.press("right_square_bracket")
+        assert player.speed == 2.0 and "2x" in screen.transport.line.text.plain
+        for _ in range(8):
+            await pilot.press("right_square_bracket")
+        assert player.speed == 10.0
+        for _ in range(12):
+            await pilot.press("left_square_bracket")
+        assert player.speed == 0.1
+        await pilot.pause()
+        assert " 0.1x " in screen.transport.line.text.plain
+
+
+@run_async
+async def test_go_to_time_and_jumps_land_where_asked(recording):
+    app = _app(recording, FakeClock())
+    async with app.run_test(size=SIZE) as pilot:
+        screen, player = app.main_screen, app.replay
+        await pilot.press("g", *"3.3", "enter")
+        await _poll(pilot)
+        assert player.t == 3.3 and screen.telemetry["t"] == pytest.approx(3.3, abs=0.02)
+        assert screen.fan.frame.t <= 3.3 and player.frame_index(3.3) == screen.fan.frame.frame_id - 1
+        assert len(screen.plots.t) > 10  # the plots hold the history up to the new time
+        await pilot.press("g", *"abc", "enter")
+        await pilot.pause()
+        assert "go to time 'abc'" in screen.message.plain and player.t == 3.3
+        assert player.end_s - player.start_s < 10.0  # a short recording: the jumps clamp
+        await pilot.press("right")
+        assert player.t == player.end_s
+        await pilot.press("b")
+        assert player.t == player.start_s
+        await pilot.press("f")
+        assert player.t == player.end_s
+        await pilot.press("g", *"1:02", "enter")  # 62 s: past the end, clamped and said so
+        assert player.t == player.end_s and "spans" in screen.message.plain
+        await pilot.press("g", *"2", "enter", "left")
+        assert player.t == player.start_s
+
+
+@run_async
+async def test_the_fan_shows_the_recorded_fix_line_and_the_plots_the_recorded_kx_change(recording):
+    fixes = [m.data for m in read_recording(recording).topic("/sonarservo/fix")]
+    app = _app(recording, FakeClock())
+    async with app.run_test(size=SIZE) as pilot:
+        screen, player = app.main_screen, app.replay
+        player.seek(KX_AT_S + 1.0)
+        await _poll(pilot)
+        fix = next(f for f in fixes if f["t"] == screen.fan.frame.fix["t"])
+        assert screen.fan.frame.fix["x"] == fix["x"] and len(screen.fan.frame.points) == len(fix["points"])
+        assert f"x {fix['x']:5.2f} m" in screen.fan.legend[0]
+        assert any("kx=1.2" in label and abs(t - KX_AT_S) < 0.05 for t, label in screen.plots.marks)
+        assert screen.telemetry["gains"]["kx"] == 1.2 and screen.start_values["kx"] == 0.7
+
+
+@run_async
+async def test_setpoint_gain_arm_record_and_stop_keys_are_refused_read_only_and_nothing_sent(recording):
+    app = _app(recording, FakeClock())
+    async with app.run_test(size=SIZE) as pilot:
+        screen = app.main_screen
+        await _poll(pilot)
+        for _ in range(KX):
+            await pilot.press("down")
+        for key in ("plus", "minus", "e", "a", "d", "r", "R", "t", "ctrl+x"):
+            before = len(screen.refused)
+            await pilot.press(key)
+            await pilot.pause()
+            assert len(screen.refused) == before + 1, f"{key} was not refused"
+            assert screen.message.plain.startswith("replay: read-only"), key
+        assert [c.get("op") for c in screen.refused] == ["set", "set", "set", "arm", "disarm", "revert",
+                                                         "record", "step", "stop"]
+        assert screen.refused[0]["key"] == "kx"
+        assert app.focused is None  # e did not open the entry box
+        assert app.commands.get(timeout_s=0) is None and app._command_worker is None  # nothing queued
+        assert screen.telemetry["gains"]["kx"] == 0.7
+
+
+@run_async
+async def test_help_lists_the_replay_keys_with_their_ids(recording):
+    app = _app(recording, FakeClock())
+    async with app.run_test(size=SIZE) as pilot:
+        await pilot.press("question_mark")
+        await pilot.pause()
+        assert isinstance(app.screen, HelpScreen)
+        ids = [row for row in app.screen.table.columns[2]._cells]
+        for want in ("replay_pause", "replay_step_next", "replay_step_prev", "replay_slower",
+                     "replay_faster", "replay_back", "replay_forward", "replay_goto"):
+            assert want in ids
+
+
+@run_async
+async def test_a_recording_without_frames_shows_the_returns_and_says_no_frames(tmp_path):
+    path = write_recording(tmp_path / "noframes.mcap", frame_every=0, seconds=2.0)
+    player = RecordingPlayer(path, clock=FakeClock())
+    app = ConsoleApp(player, "replay", poll=False, replay=player,
+                     replay_note="no frames recorded: the fan shows the returns and the line only")
+    async with app.run_test(size=SIZE) as pilot:
+        player.seek(player.end_s)
+        await _poll(pilot)
+        screen = app.main_screen
+        assert screen.fan.frame.image.max() == 0 and len(screen.fan.frame.points) > 10
+        assert "no frames recorded" in screen.transport.line.text.plain
+
+
+def test_cli_refuses_clashing_flags_and_bad_files_naming_them(recording, tmp_path, capsys):
+    assert main(["--replay", str(recording), "--connect", "tcp://127.0.0.1:1"]) == 2
+    assert "not with --connect" in capsys.readouterr().err
+    assert main(["--replay", str(recording), "--speed", "20"]) == 2
+    assert "20x: must be 0.1x to 10x" in capsys.readouterr().err
+    junk = tmp_path / "junk.mcap"
+    junk.write_bytes(b"\x00" * 64)
+    r = subprocess.run([sys.executable, "-m", "console.app", "--replay", str(junk)],
+                       capture_output=True, text=True, timeout=60, cwd=Path(__file__).resolve().parents[1])
+    assert r.returncode == 2 and "junk.mcap: not an MCAP recording" in r.stderr and "Traceback" not in r.stderr
