@@ -177,9 +177,12 @@ async def test_setpoint_gain_arm_record_and_stop_keys_are_refused_read_only_and_
 
 
 @run_async
-async def test_help_lists_the_replay_keys_with_their_ids(recording):
+async def test_help_and_palette_list_the_replay_keys(recording):
     app = _app(recording, FakeClock())
     async with app.run_test(size=SIZE) as pilot:
+        palette = [c.title for c in app.get_system_commands(app.main_screen)]
+        for want in ("Pause/play", "Next frame", "Prev frame", "Slower", "Faster", "-10 s", "+10 s", "Go to time"):
+            assert want in palette
         await pilot.press("question_mark")
         await pilot.pause()
         assert isinstance(app.screen, HelpScreen)
