@@ -431,9 +431,11 @@ class Engine:
         if comp > self.config.period_s:
             self.stats.overruns += 1
         if self.recorder is not None:
-            self.recorder.write("tick", t, {"mode": self.mode, "samples": counts,
-                                            "estimate": self._estimate_dict(est),
-                                            "tau": tau.tolist(), "errors": dict(self.errors)})
+            parts = (self.mode, counts, est, tau.tolist(), dict(self.errors))
+            if hasattr(self.recorder, "write_tick"):  # MCAP: the record is built off the loop thread
+                self.recorder.write_tick(t, parts, self.tick_record)
+            else:
+                self.recorder.write("tick", t, self.tick_record(*parts))
         report = getattr(self.link, "report", None)
         if report is not None:  # optional Link method: the wall state for a ground station
             self._report(report, t)
@@ -994,6 +996,12 @@ class Engine:
                             "angle_deg": _f(math.degrees(ln.angle)),
                             "corner": [_f(ln.corner[0]), _f(ln.corner[1])],
                             "corner_s": _f(ln.corner_s)} for ln in fix.others]}
+
+    @classmethod
+    def tick_record(cls, mode: str, samples: dict, est: Estimate | None, tau: list, errors: dict) -> dict:
+        """The recorder's ``tick`` record: mode, samples by device, estimate, tau (4,), errors."""
+        return {"mode": mode, "samples": samples, "estimate": cls._estimate_dict(est), "tau": tau,
+                "errors": errors}
 
     @classmethod
     def fix_record(cls, fix: WallFix) -> dict:

@@ -13,6 +13,15 @@ to be written; a frame beyond that is dropped and counted (``frames_dropped``), 
 counts show in the link health as device ``recorder`` (``decode_errors`` = items dropped,
 ``detail`` = file, size, drops): the console's link panel shows them.
 
+Out of the loop's way twice: the loop thread only hands references over (the tick record and
+the fix record are built in the writer thread from the engine's own values), and the writer
+thread does its work, which mostly holds the GIL (JSON, the mcap writer), while the loop is
+idle: the tap notes when each tick starts and ends (two clock reads a tick), and the writer
+starts an item only from ``WINDOW_OPEN_S`` after a tick ended to ``WINDOW_SHARE`` of the
+loop's period after it began, so the GIL is not taken from a tick in progress. A loop that
+shows no such idle time (lockstep at full speed) is not waited for; nor is any loop for longer
+than ``MAX_DEFER_S`` at a time.
+
 Crash-safe: the chunk in progress is closed and handed to the operating system at least every
 ``flush_s`` (0.5 s, checked every ``BATCH_S`` 0.1 s) of wall time, so a core killed with SIGKILL leaves a file whose complete
 chunks the official reader reads (a stream read: the file has no summary or footer;
@@ -22,6 +31,7 @@ A clean :meth:`close` writes the summary and footer (an indexed, seekable file).
 from __future__ import annotations
 
 import json
+import math
 import os
 import platform
 import queue
@@ -41,6 +51,10 @@ FLUSH_S = 0.5
 BATCH_S = 0.1   # the writer thread wakes this often and writes what is queued
 MAX_PENDING_FRAMES = 8
 MAX_PENDING = 200_000
+WINDOW_OPEN_S = 0.001   # the writer works from this long after a tick ended (the loop's own after-tick work) ...
+WINDOW_SHARE = 0.6      # ... to this share of the loop's period after the tick began
+MAX_DEFER_S = 0.05      # and waits no longer than this for such a window
+_clock = time.perf_counter
 _STOP = object()
 
 
@@ -104,6 +118,9 @@ class McapRecorder:
         self._engine: Any = None
         self._health_key: Any = None
         self._last_flush = time.monotonic()
+        # the loop's tick timing (perf_counter, set by the tap and write_tick): when the writer may work
+        self._tick_prev = self._tick_start = self._tick_end = 0.0
+        self._detail_cache: tuple | None = None
         self._closed = False
         self._thread = threading.Thread(target=self._run, name="core-recorder", daemon=True)
         self._thread.start()
@@ -126,6 +143,12 @@ class McapRecorder:
             if ack.get("ok") and ack.get("op") in ("set", "revert", "save_defaults"):
                 self._put(("config", t, {"reason": f"command {ack.get('op')}",
                                          "params": self._engine._params_dict()}))
+
+    def write_tick(self, t: float, parts: tuple, to_record: Any) -> None:
+        """The tick's record, at the end of the tick: ``to_record(*parts)`` builds it in the
+        writer thread (``parts``: values the engine no longer changes)."""
+        self._tick_end = _clock()
+        self._put(("tick", t, parts, to_record))
 
     def write_fix(self, fix: Any, to_record: Any) -> None:
         """A wall fix (frozen): ``to_record(fix)`` builds its record in the writer thread."""
@@ -179,13 +202,23 @@ class McapRecorder:
     def link_health(self) -> M.LinkHealth:
         """The recorder as a link health row (``recorder``): drops as ``decode_errors``."""
         drops = self.frames_dropped + self.records_dropped
-        detail = (f"{os.path.basename(self.path)} {self.bytes / 1e6:.1f} MB, "
-                  f"{self.frames_dropped} frames dropped" + (f", {self.records_dropped} records dropped"
-                                                              if self.records_dropped else ""))
-        if self.error:
-            detail = f"{os.path.basename(self.path)}: writing failed: {self.error}"
         return M.LinkHealth("recorder", float(self.messages), time.monotonic() - self._last_flush,
-                            drops, stale=self.error is not None, connected=True, detail=detail)
+                            drops, stale=self.error is not None, connected=True, detail=self._detail())
+
+    def _detail(self) -> str:
+        """The health row's text; the writer thread refreshes it after each batch, so the loop
+        formats it only when a drop or an error came since."""
+        key = (self.bytes, self.frames_dropped, self.records_dropped, self.error)
+        cached = self._detail_cache
+        if cached is not None and cached[0] == key:
+            return cached[1]
+        name = os.path.basename(self.path)
+        detail = (f"{name} {key[0] / 1e6:.1f} MB, {key[1]} frames dropped"
+                  + (f", {key[2]} records dropped" if key[2] else ""))
+        if key[3]:
+            detail = f"{name}: writing failed: {key[3]}"
+        self._detail_cache = (key, detail)  # one assignment: the two threads never see half of it
+        return detail
 
     def status(self) -> dict:
         return {"path": self.path, "bytes": self.bytes, "messages": self.messages, "frames": self.frames,
@@ -232,6 +265,44 @@ class McapRecorder:
         self.messages += 1
         self.bytes += len(data)
 
+    def _await_window(self) -> None:
+        """Wait (at most ``MAX_DEFER_S``) until the loop is idle: its last tick ended at least
+        ``WINDOW_OPEN_S`` ago and the next is not due for a while (module docstring)."""
+        give_up = _clock() + MAX_DEFER_S
+        while True:
+            now = _clock()
+            t0, t1, prev = self._tick_start, self._tick_end, self._tick_prev
+            period = t0 - prev
+            if self.lossless or prev <= 0.0 or t1 <= 0.0 or now >= give_up:
+                return  # a loop with no deadline, or no tick timing yet (no tap): nothing to keep clear of
+            if t1 >= t0:  # tick over: the window is [t1 + open, t0 + share * period]
+                if t0 + WINDOW_SHARE * period <= t1 + WINDOW_OPEN_S:
+                    return  # a loop with no idle time (unpaced lockstep): no deadline to protect
+                if now >= t1 + WINDOW_OPEN_S:
+                    if now <= t0 + WINDOW_SHARE * period:
+                        return
+                    wake = t0 + period + (t1 - t0) + WINDOW_OPEN_S  # the next tick's window
+                    if wake <= now:
+                        return  # the next tick is overdue: the loop stopped or stalled
+                else:
+                    wake = t1 + WINDOW_OPEN_S
+            else:  # a tick in progress (t1 ended the one begun at prev)
+                if prev + WINDOW_SHARE * period <= t1 + WINDOW_OPEN_S or now - t0 > period:
+                    return  # no idle time before it, or it overran its period: not a paced loop now
+                wake = t0 + (t1 - prev) + WINDOW_OPEN_S  # as long as the last one
+            time.sleep(min(max(wake - now, 0.0005), give_up - now))
+
+    def _batch_wake(self, after: float) -> float:
+        """When to wake for the next batch: the loop's first idle window (as predicted from its
+        last tick) from ``after`` on, so that waking takes the GIL from no tick; ``after``
+        itself when the loop shows no regular idle time."""
+        t0, t1, prev = self._tick_start, self._tick_end, self._tick_prev
+        period = t0 - prev
+        if self.lossless or prev <= 0.0 or t1 < t0 or t0 + WINDOW_SHARE * period <= t1 + WINDOW_OPEN_S:
+            return after
+        first = t1 + WINDOW_OPEN_S  # this period's window opens here; the k-th next one k periods on
+        return first + max(0, math.ceil((after - first) / period)) * period
+
     def _run(self) -> None:
         from core import export as X
         last_status = time.monotonic()
@@ -240,7 +311,7 @@ class McapRecorder:
         while not stop:
             # wake every BATCH_S and drain: a thread woken per item would take the GIL from
             # the loop thread some 150 times a second
-            time.sleep(BATCH_S)
+            time.sleep(max(0.0, self._batch_wake(_clock() + BATCH_S) - _clock()))
             while True:
                 try:
                     item = self._q.get_nowait()
@@ -250,6 +321,7 @@ class McapRecorder:
                     stop = True
                     break
                 self._pending -= 1
+                self._await_window()
                 try:
                     if not tf_done:
                         self._msg(f"{S.PREFIX}/tf", S.FRAME_TRANSFORM_SCHEMA, 0.0, X.view_transform(0))
@@ -260,11 +332,13 @@ class McapRecorder:
                     self.records_dropped += 1
             now = time.monotonic()
             if now - self._last_flush >= self.flush_s:
+                self._await_window()
                 self._flush()
                 if now - last_status >= 1.0:
                     last_status = now
                     self._msg(f"{S.PREFIX}/recorder", S.RECORDER_SCHEMA, getattr(self._engine, "t", 0.0),
                               {k: v for k, v in self.status().items() if k not in ("path", "error")})
+            self._detail()
         self._flush()
 
     def _flush(self) -> None:
@@ -296,6 +370,9 @@ class McapRecorder:
         elif what == "health":
             _, t, health = item
             self._msg(S.HEALTH_TOPIC, S.HEALTH_SCHEMA, t, codec.health_to_json(health))
+        elif what == "tick":
+            _, t, parts, to_record = item
+            self._handle(("rec", "tick", t, to_record(*parts)), X)
         elif what == "fix":
             _, fix, to_record = item
             self._handle(("rec", "fix", fix.t, to_record(fix)), X)
@@ -338,6 +415,9 @@ class TapLink:
         return self._link.armed
 
     def now(self) -> float:
+        """The link's time; called as a tick begins, so it also notes when (for the writer)."""
+        rec = self._rec
+        rec._tick_prev, rec._tick_start = rec._tick_start, _clock()
         self._t = self._link.now()
         return self._t
 
