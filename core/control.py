@@ -495,6 +495,81 @@ def saturate(tau: np.ndarray, tau_max: np.ndarray) -> tuple[np.ndarray, np.ndarr
 
 
 # --------------------------------------------------------------------------------------------
+# a surge thruster that does not respond (core.actuator_monitor): evade with sway and yaw
+
+#: the evasion heading: atan(u_F / v_max) plus this margin, within EVADE_HEADING_DEG
+EVADE_MARGIN_DEG = 20.0
+EVADE_HEADING_DEG = (45.0, 80.0)
+#: surge command while evading, a fraction of the limit astern: it backs off if the thruster
+#: answers, and the monitor sees that it answers
+EVADE_ASTERN_FRACTION = 0.5
+#: natural frequency of the evasion's yaw loop, rad/s (critically damped)
+EVADE_YAW_OMEGA = 4.0
+
+
+def terminal_speed(force: float, d_lin: float, d_quad: float) -> float:
+    """The steady speed at which the damping ``d_lin v + d_quad v |v|`` balances ``force``
+    (one DOF of the nominal model's D), m/s, signed as ``force``."""
+    f = abs(float(force))
+    if d_quad > 0.0:
+        v = (-d_lin + math.sqrt(d_lin * d_lin + 4.0 * d_quad * f)) / (2.0 * d_quad)
+    else:
+        v = f / d_lin if d_lin > 0.0 else math.inf
+    return math.copysign(v, force)
+
+
+def evasion_heading(surge_force_N: float, model: "NominalModel", side: int) -> float:
+    """Wall-relative heading (rad) at which full sway carries the vehicle off the wall
+    although its surge is pushed ahead by a force ``F`` it cannot cancel.
+
+    At heading ``psi = s a`` (s = +1 or -1) with surge force F and sway ``s Y_max``, the
+    body settles at the terminal speeds ``u_F`` and ``v_max`` of the nominal model's damping
+    (:func:`terminal_speed`: the anisotropic drag, not the thrust vector, sets the course),
+    and the speed into the wall is ``u_F cos a - v_max sin a`` (eq. 2's first row): away from
+    the wall for ``a > atan(u_F / v_max)``. The heading is that angle plus
+    :data:`EVADE_MARGIN_DEG`, within :data:`EVADE_HEADING_DEG`. Reference vehicle: 10 N
+    stuck ahead gives u_F = 0.32 m/s against v_max = 0.32 m/s (20 N), 45 + 20 = 65 deg,
+    0.15 m/s away; 40 N gives 0.72 m/s, 66 deg + 20 clipped to 80 deg, 0.19 m/s away
+    (the 120 deg fan still sees the wall on its port or starboard beams).
+    """
+    u_f = terminal_speed(max(float(surge_force_N), 0.0), float(model.Dl[0]), float(model.Dq[0]))
+    v_max = terminal_speed(float(model.tau_max[1]), float(model.Dl[1]), float(model.Dq[1]))
+    a = math.degrees(math.atan2(u_f, v_max)) + EVADE_MARGIN_DEG
+    lo, hi = EVADE_HEADING_DEG
+    return (1.0 if side >= 0 else -1.0) * math.radians(min(hi, max(lo, a)))
+
+
+def evasion_control(psi: float, r: float, psi_e: float, model: "NominalModel") -> np.ndarray:
+    """Surge, sway and yaw of the evasion (the heave row is the caller's), before saturation.
+
+    ``X = -EVADE_ASTERN_FRACTION X_max``; ``Y = sign(psi_e) Y_max`` (full sway away from the
+    wall once turned: its {I} x component is ``-Y_max sin|psi|``); yaw to ``psi_e`` with the
+    nominal model's yaw row, ``N = I_z (-w^2 e_psi - 2 w r) + (N_r + N_|r|r |r|) r``
+    (w = :data:`EVADE_YAW_OMEGA`).
+
+    Parameters
+    ----------
+    psi, r : float
+        Wall-relative yaw (rad) and yaw rate (rad/s).
+    psi_e : float
+        Evasion heading, rad (:func:`evasion_heading`).
+    model : NominalModel
+
+    Returns
+    -------
+    ndarray, shape (4,)
+        X, Y (N), Z = 0, N (N m).
+    """
+    w = EVADE_YAW_OMEGA
+    e = wrap(psi - psi_e)
+    iz = float(model.M[5, 5])
+    n = iz * (-w * w * e - 2.0 * w * r) + (float(model.Dl[5]) + float(model.Dq[5]) * abs(r)) * r
+    tm = model.tau_max
+    return np.array([-EVADE_ASTERN_FRACTION * float(tm[0]), math.copysign(float(tm[1]), psi_e),
+                     0.0, n])
+
+
+# --------------------------------------------------------------------------------------------
 # one control tick
 
 
@@ -505,7 +580,7 @@ class ControlOutput:
     tau : (4,) saturated X, Y, Z (N), N (N m); tau_raw : (4,) before saturation
     saturated : (4,) bool; nu_d, nu_d_dot : tuples of 4, desired u, v, w, r at CO and derivatives
     e_x : distance error x - x_d (m, operator sign); e_psi : rad; e_z : m
-    e_ydot : along-wall velocity error of the sonar point, m/s
+    e_ydot : along-wall velocity error of the vehicle (CO), m/s
     tau_i : (3,) the force integral action added this tick, in {I} (into the wall, along it,
     down), N, at CO (zeros when it is off)
     """
@@ -537,7 +612,7 @@ class WallFollower:
 
     Integral action (gains ``ki_x``, ``ki_y``, ``ki_z``, on in the default :class:`Gains`;
     0 turns each off): the integrals of the distance error ``e_x`` ({I} sign, m s), of the
-    along-wall speed error (m) and of the depth error (m s) add
+    vehicle's along-wall speed error (CO's, m) and of the depth error (m s) add
     ``- J1^T [ki_x I_x, ki_y I_y, ki_z I_z]`` to eq. 8's X, Y, Z (a force at CO: applied at
     the sonar, as eq. 8's position term is, its moment would turn the vehicle off the wall to
     cancel a sway bias). Each integrator advances (explicit Euler, ``dt`` of :meth:`step`)
@@ -657,7 +732,9 @@ class WallFollower:
                                    e_x, e_z, e_psi, model, g, self.lever_arm)
                    + integral_force_at_co(fi, phi, theta, psi))
         tau, saturated = saturate(tau_raw, model.tau_max)
-        e_ydot = float((J1(phi, theta, psi) @ v1_sonar)[1]) - sp.ydot_d
+        # the vehicle's (CO's) speed along the wall, as its DVL measures it (the paper's
+        # Fig. 9): the sonar head's own swing l r under wave-frequency yaw stays out of it
+        e_ydot = float(J1(phi, theta, psi)[1] @ np.array([u, v, w])) - sp.ydot_d
         self._sat = [bool(saturated[0]), bool(saturated[1]), bool(saturated[2])]
         if dt > 0.0:
             self.integrate((e_x, e_ydot, e_z), dt)

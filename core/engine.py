@@ -18,6 +18,16 @@ CORNER     an inner corner ahead (a second line at 60-120 deg on the side of tra
 TOO NEAR   the estimated distance is below ``min_standoff_m`` (1.0 m): eqs. 7-8 with
            ``ydot_d`` = 0 back the vehicle off to x_d (an x_d below the standoff is refused);
            back to SERVOING beyond the standoff + 0.2 m.
+           Also, at any distance, when the surge does not respond (core.actuator_monitor:
+           for 1 s the 2 s mean of X is astern, the vehicle is pushed ahead 20 N or more
+           beyond what the nominal model allows and keeps closing on the wall; an "alarm"
+           with the figures): eqs. 7-8 cannot back off, so the *evasion* uses what still
+           works -- yaw to ``core.control.evasion_heading`` (45-80 deg, where full sway
+           outruns the surge force found) and full sway off the wall, surge astern, depth
+           held (``core.control.evasion_control``). It ends when the surge responds again
+           (SERVOING, the ladder takes over), or once clear of the wall (estimated x >=
+           max(x_d, standoff + 0.2 m) and opening): FAILSAFE, disarmed. Never disarmed
+           nearer: a vehicle left to drift there keeps its momentum into the wall.
 LOST WALL  armed, no accepted fix for ``lost_wall_timeout_s``: same station keeping as
            SEARCHING (hold depth, zero surge/sway, hold yaw or slow yaw search), coasting on
            dead reckoning, never steering on a stale wall estimate. Back to SERVOING on the
@@ -29,11 +39,15 @@ FAILSAFE   navigation stale (DVL, gyro or depth older than ``nav_stale_timeout_s
            "surface" (heave to the surface, eq. 7-8's heave row with z_d = 0) or "hold"
            (station keeping at depth), in the spirit of ArduSub's FS_* actions; a
            navigation or link problem turns those to zero thrust.
+           A surge thruster that does not respond, once clear of the wall (TOO NEAR
+           above), or at once when it pushes the vehicle astern, away from the wall, against
+           a command ahead (beyond the standoff + 0.2 m): the link is disarmed (a thruster
+           that ignores its command stops only unpowered; disarmed is zero thrust).
            Latched: it is left only by ``arm`` (which re-checks the navigation) or ``disarm``.
            ``stop`` also disarms the link.
 
 Arming resets the fusion, the detector's fix history, the integrators, the consistency
-monitor and the corner logic. Every transition is recorded (``mode``) with its reason.
+monitor, the surge monitor and the corner logic. Every transition is recorded (``mode``) with its reason.
 
 Telemetry units: the ``estimate`` block is SI (psi, phi, theta in rad), as the estimator
 produces it; operator-facing angles carry ``_deg`` (``setpoint.psi_d_deg``,
@@ -55,12 +69,14 @@ import numpy as np
 
 from dataclasses import replace as _replace
 
+from core.actuator_monitor import SurgeResponseMonitor
 from core.control import (DEFAULT_STANDOFF_M, GAIN_BOUNDS, SETPOINT_BOUNDS, Gains,
                           NominalModel, Setpoint, WallFollower, _bounded, check_standoff,
-                          dynamic_control, integral_force_at_co, kinematic_control, saturate)
+                          dynamic_control, evasion_control, evasion_heading,
+                          integral_force_at_co, kinematic_control, saturate)
 from core.detect import DetectorConfig, WallDetector, WallFix, WallLine
 from core.fossen import SONAR_LEVER_ARM, wrap
-from core.fusion import ConsistencyMonitor, Estimate, WallEstimator
+from core.fusion import ConsistencyMonitor, Estimate, WallEstimator, distance_rate
 from core.validate import ParameterError, choice
 from core.link import Link
 from core.messages import (AttitudeSample, AutopilotState, AutopilotText, DepthSample, DvlSample,
@@ -92,6 +108,8 @@ SETPOINT_KEYS = tuple(SETPOINT_BOUNDS)
 GAIN_KEYS = tuple(GAIN_BOUNDS)
 NAV_DEVICES = ("dvl", "gyro", "depth")
 HEALTH_CHECK_S = 0.25  # link health (connected flags) is polled at 4 Hz, not every tick
+DVL_FRESH_S = 0.5      # the surge monitor takes DVL velocities no older than this
+EVADE_SIDE_DEG = 10.0  # an evasion turns the way the vehicle already points beyond this
 
 
 @dataclass(frozen=True, slots=True)
@@ -286,6 +304,10 @@ class Engine:
             self.recorder.write(kind, t, payload) if self.recorder is not None else None))
         self._consistency_alerted = False
         self.corners_turned = 0
+        #: surge thrust-response monitor (core.actuator_monitor) and the evasion it starts:
+        #: None, or {"since", "psi_e" (rad), "force_N" (the surge force found at detection)}
+        self.surge_monitor = SurgeResponseMonitor(self.model)
+        self._evasion: dict | None = None
         self._reset_situation()
         # start the estimator's history at the link's current time, so that a frame captured
         # before the first tick (e.g. at t = 0, delivered after the sonar latency) can be used
@@ -655,7 +677,12 @@ class Engine:
         problem = self._nav_problem(t) or link_problem
         if problem:
             self._failsafe_latched = True
+            self._evasion = None
             self._set_mode(FAILSAFE, problem)
+            return
+        event = self._watch_surge(t, est)
+        if (self._evasion is not None or (event == "fault" and self.mode in WALL_MODES)) \
+                and self._evade(t, est, event):
             return
         cfg = self.config
         age = self.fusion.fix_age(t)
@@ -677,6 +704,104 @@ class Engine:
                 self._escalate_lost(t)
         if self.mode in WALL_MODES:
             self._wall_mode(est)
+
+    def _watch_surge(self, t: float, est: Estimate) -> str | None:
+        """Feed the surge monitor the surge thrust sent last tick, the DVL's body velocity
+        (NaN when older than ``DVL_FRESH_S``: no balance without it) and the closing speed of
+        the sonar point (eq. 2's distance rate, NaN without a heading)."""
+        dvl_t = self._nav_t.get("dvl")
+        fresh = dvl_t is not None and t - dvl_t <= DVL_FRESH_S
+        nan = math.nan
+        u, v, w, r = ((_finite(est.u), _finite(est.v), _finite(est.w), _finite(est.r))
+                      if fresh else (nan, nan, nan, nan))
+        closing = nan
+        if fresh and math.isfinite(est.psi):
+            l = self.follower.lever_arm[0]
+            closing = -distance_rate(est.psi, _finite(est.phi), _finite(est.theta),
+                                     np.array([u, v + l * r, w]))
+        return self.surge_monitor.update(t, float(self.tau[0]), np.array([u, v, w, 0.0, 0.0, r]),
+                                         closing)
+
+    def _evade(self, t: float, est: Estimate, event: str | None) -> bool:
+        """The surge thruster does not respond: evade, recover or fail safe (module
+        docstring, TOO NEAR and FAILSAFE). Returns True when the mode is settled for this
+        tick, False when the normal ladder takes over again (the surge responds)."""
+        m, cfg, sp = self.surge_monitor, self.config, self.follower.setpoint
+        x = est.x
+        clear = max(sp.x_d, cfg.min_standoff_m + TOO_NEAR_HYSTERESIS_M)
+        if self._evasion is None and m.direction < 0:
+            # pushed astern against a command ahead: running away from the wall, no danger
+            # of contact; cut the thrusters where it is (beyond the standoff) so that it stays
+            # within the sonar's reach for the operator's re-arm
+            if event != "fault":
+                return False
+            self._alert("alarm", f"surge not responding at {x:.2f} m from the wall: {m.summary()} "
+                                 f"for {m.config.detect_s:g} s; about {m.command_N + m.residual_N:+.0f} "
+                                 f"N astern")
+            if not (math.isfinite(x) and x >= cfg.min_standoff_m + TOO_NEAR_HYSTERESIS_M):
+                return False   # (too near to cut: the ladder goes on; it is moving away)
+            self._surge_failsafe(f"surge not responding (pushed astern against X "
+                                 f"{m.command_N:+.0f} N); opening at {-m.closing_mps:.2f} m/s "
+                                 f"at {x:.2f} m from the wall: disarmed")
+            return True
+        if self._evasion is None:   # just detected, steering on the wall
+            force = m.command_N + m.residual_N   # the surge force there is (thrust and sea)
+            psi = est.psi if math.isfinite(est.psi) else 0.0
+            if abs(psi) > math.radians(EVADE_SIDE_DEG):
+                side = 1 if psi > 0 else -1
+            else:
+                side = self._travel() or 1
+            psi_e = evasion_heading(force, self.model, side)
+            self._evasion = {"since": t, "psi_e": psi_e, "force_N": force}
+            self._alert("alarm", f"surge not responding at {x:.2f} m from the wall: {m.summary()} "
+                                 f"for {m.config.detect_s:g} s; about {force:+.0f} N ahead")
+            self._set_mode(TOO_NEAR, f"surge not responding ({force:+.0f} N ahead against "
+                                     f"X {m.command_N:+.0f} N): yawing to "
+                                     f"{math.degrees(psi_e):+.0f} deg, full sway off the wall")
+            return True
+        if event == "recovered":
+            self._evasion = None
+            self._alert("info", f"surge responding again: {m.summary()}")
+            self._set_mode(SERVOING, f"surge responding again ({m.residual_N:+.1f} N unexplained "
+                                     f"over {m.config.window_s:g} s)")
+            return False
+        if math.isfinite(x) and x >= clear and m.closing_mps <= -m.config.closing_min_mps:
+            # clear of the wall and moving away: cut the thrusters (a stuck one stops only
+            # unpowered); never earlier, where a vehicle left to drift would reach the wall
+            self._surge_failsafe(f"surge not responding for {t - self._evasion['since']:.1f} s; "
+                                 f"clear of the wall at {x:.2f} m (>= {clear:g} m), opening at "
+                                 f"{-m.closing_mps:.2f} m/s: disarmed")
+        return True
+
+    def _surge_failsafe(self, reason: str) -> None:
+        """FAILSAFE for a surge thruster that does not respond: latched, and the link
+        disarmed (zero thrust from a thruster that ignores its command needs its power cut)."""
+        self._evasion = None
+        self._failsafe_latched = True
+        self._failsafe_action = "zero"
+        self._set_mode(FAILSAFE, reason)
+        try:
+            self.link.disarm()
+        except Exception as exc:  # noqa: BLE001 - the loop goes on; zero thrust is sent
+            self._alert("alarm", f"disarm failed: {exc}")
+
+    def _evade_control(self, est: Estimate) -> np.ndarray:
+        """The evasion's thrust: depth held as in station keeping (eq. 7-8's heave row),
+        surge, sway and yaw from :func:`core.control.evasion_control`."""
+        self._station_keep(est)
+        ev = self._evasion
+        psi = est.psi if math.isfinite(est.psi) else ev["psi_e"]
+        xyn = evasion_control(psi, _finite(est.r), ev["psi_e"], self.model)
+        tau_raw = self.tau_raw.copy()
+        tau_raw[[0, 1, 3]] = xyn[[0, 1, 3]]
+        tau, sat = saturate(tau_raw, self.model.tau_max)
+        self.follower.note_saturation(sat)
+        self.tau_raw, self.saturated = tau_raw, sat
+        sp = self.follower.setpoint
+        self.errors = {"e_x": est.x - sp.x_d if math.isfinite(est.x) else None,
+                       "e_psi_deg": math.degrees(wrap(psi - sp.psi_d)), "e_z": self.errors["e_z"],
+                       "e_ydot": None}
+        return tau
 
     def _escalate_lost(self, t: float) -> None:
         """LOST WALL for ``lost_hold_s``: alarm; for ``lost_failsafe_s``: FAILSAFE with the
@@ -744,6 +869,8 @@ class Engine:
                            "wall end: no along-wall motion wanted")
 
     def _control(self, est: Estimate) -> np.ndarray:
+        if self._evasion is not None and self.mode == TOO_NEAR:
+            return self._evade_control(est)
         if self.mode in WALL_MODES:
             sp = self.follower.setpoint
             if self.mode == TOO_NEAR:  # no along-wall motion
@@ -881,6 +1008,8 @@ class Engine:
             self.follower.reset_integral()
             self.consistency.reset()
             self._consistency_alerted = False
+            self.surge_monitor.reset()
+            self._evasion = None
             self._reset_situation()
             self._set_mode(SEARCHING, "armed by operator")
             return {"ok": True, "op": "arm", "applied": {"armed": bool(self.link.armed), "mode": self.mode}}

@@ -17,8 +17,9 @@ in this order (uniform distributions; :data:`DISTRIBUTIONS`):
 * the controller's ``[model] error`` 0-0.3;
 * with probability ``--fault-probability`` (0.5) one fault (:mod:`sim.faults`), its kind
   uniform over every kind, starting 40 s to (duration - 40 s) in, with the durations and keys
-  of :func:`draw_fault`; the faults that latch FAILSAFE (DVL, gyro, unplugged) carry
-  ``rearm_after_s = 2``: the operator re-arms 2 s after they clear;
+  of :func:`draw_fault`; the faults that latch FAILSAFE (DVL, gyro, unplugged, and a surge
+  thruster that stops answering: core.actuator_monitor) carry ``rearm_after_s = 2``: the
+  operator re-arms 2 s after they clear;
 * the run's ``[run] seed`` (waves, sonar, sensors, model-error signs), 0..2^31-1.
 
 Everything else (setpoint, gains, world, modes, schedule) is the scenario's. Each run is a
@@ -87,8 +88,8 @@ def draw_fault(rng: np.random.Generator, duration_s: float) -> dict:
     sonar_blackout 2-15 s; clutter_storm 5-20 s, 10-40 blobs; dvl_lock_loss, gyro_invalid,
     unplugged (any device) 0.5-5 s, re-armed 2 s after; depth_spikes 5-20 s, p 0.05-0.3,
     0.2-2 m; serial_garbage 5-20 s, 20-200 B/s, flips 0-2e-3; thruster 5-20 s, X or N, weak
-    (gain 0.3-1) or stuck; current_surge 5-20 s, 0-0.15 m/s any direction; console_disconnect
-    5-30 s; command_flood 5-20 s at 1-35 kHz from 1-8 clients.
+    (gain 0.3-1) or stuck, re-armed 2 s after; current_surge 5-20 s, 0-0.15 m/s any
+    direction; console_disconnect 5-30 s; command_flood 5-20 s at 1-35 kHz from 1-8 clients.
     """
     kinds = list(FAULT_KINDS)
     kind = kinds[int(rng.integers(len(kinds)))]
@@ -110,7 +111,9 @@ def draw_fault(rng: np.random.Generator, duration_s: float) -> dict:
         f.update(duration_s=_u(rng, 5.0, 20.0), bytes_per_s=_u(rng, 20.0, 200.0),
                  flip_probability=_u(rng, 0.0, 2e-3))
     elif kind == "thruster":
-        f.update(duration_s=_u(rng, 5.0, 20.0), axis="XN"[int(rng.integers(2))])
+        # re-armed as the latching faults are: a surge thruster that stops answering ends in
+        # FAILSAFE (disarmed once clear of the wall) unless it answers again first
+        f.update(duration_s=_u(rng, 5.0, 20.0), axis="XN"[int(rng.integers(2))], rearm_after_s=2.0)
         if rng.random() < 0.5:
             f.update(mode="weak", gain=_u(rng, 0.3, 1.0))
         else:

@@ -1,0 +1,212 @@
+"""Thrust-response monitor: does the vehicle's surge follow the surge thrust the engine sends?
+
+Eqs. 7-8 can only back the vehicle off the wall through surge (X). A surge thruster that no
+longer follows its command (stuck, or far weaker than the model) shows as a vehicle that keeps
+closing on the wall while the controller commands full astern; no other rung of the mode
+ladder notices it (the wall, the navigation and the links are all fine). This monitor compares
+the command with what the DVL measures, through the surge row of the controller's own nominal
+model (the M, C, D bars of eq. 8, Fossen's eq. 6.1 at CO):
+
+    M_11 du/dt = X - (C(nu) nu)_1 - (D(nu) nu)_1 + f,
+
+where ``f`` is the surge force the model does not explain (waves, current, model error and an
+actuator fault). Over a sliding window of ``window_s`` the mean unexplained force is
+
+    f_bar = M_11 (u(t) - u(t - W)) / W - mean over W of (X - (C nu)_1 - (D nu)_1),
+
+(:func:`unexplained_surge_force`). Wave loads are zero-mean over whole periods and a 2 s window
+spans most of one (periods 1.5-3 s), so in the 0.05-0.30 m waves of the campaign ``f_bar``
+stays within a few newtons (docs/SCENARIOS.md "Campaign"); a surge thruster stuck at +10 N
+while the controller commands -40 N shows as about +50 N.
+
+**Surge not responding** (:attr:`SurgeResponseMonitor.faulty`): for ``detect_s`` without a
+break, the window's mean command is astern (away from the wall) by at least ``cmd_min_N``, the
+vehicle is pushed ahead at least ``residual_min_N`` harder than that command allows, and its
+sonar point closes on the wall at ``closing_min_mps`` or more (:attr:`direction` +1: towards
+the wall); or the mirror image, commanded ahead, pushed astern and opening (``direction`` -1:
+the vehicle runs away from the wall). **Responding again**: for
+``clear_s`` without a break the command is at least ``cmd_min_N`` either way and ``|f_bar|`` is
+below half of ``residual_min_N`` (the thrust does what it is told, whatever the heading).
+
+The monitor only watches; the engine decides what to do (core.engine, docs/ARCHITECTURE.md
+"Modes").
+"""
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+from core.validate import bounded
+
+
+@dataclass(frozen=True, slots=True)
+class SurgeMonitorConfig:
+    """Thresholds of the surge thrust-response monitor (SI).
+
+    Attributes
+    ----------
+    window_s : float
+        Sliding window of the force balance, s (2.0: about one wave period).
+    detect_s : float
+        The fault condition must hold this long without a break, s (1.0).
+    clear_s : float
+        The response must look healthy this long without a break to clear, s (1.0).
+    cmd_min_N : float
+        Mean surge command at least this far astern (and, to clear, this large either way), N
+        (10 = a quarter of the reference 40 N limit).
+    residual_min_N : float
+        Mean unexplained force ahead at least this, N (20 = half the reference limit).
+    closing_min_mps : float
+        Mean closing speed of the sonar point on the wall at least this, m/s (0.05).
+    """
+
+    window_s: float = 2.0
+    detect_s: float = 1.0
+    clear_s: float = 1.0
+    cmd_min_N: float = 10.0
+    residual_min_N: float = 20.0
+    closing_min_mps: float = 0.05
+
+    def __post_init__(self) -> None:
+        s = object.__setattr__
+        s(self, "window_s", bounded("window_s", self.window_s, 0.1, 30.0, unit="s"))
+        s(self, "detect_s", bounded("detect_s", self.detect_s, 0.0, 30.0, unit="s"))
+        s(self, "clear_s", bounded("clear_s", self.clear_s, 0.0, 30.0, unit="s"))
+        s(self, "cmd_min_N", bounded("cmd_min_N", self.cmd_min_N, 0.0, 1e4, unit="N"))
+        s(self, "residual_min_N", bounded("residual_min_N", self.residual_min_N, 0.0, 1e4,
+                                          lo_open=True, unit="N"))
+        s(self, "closing_min_mps", bounded("closing_min_mps", self.closing_min_mps, 0.0, 10.0,
+                                           unit="m/s"))
+
+
+def surge_model_force(X: float, nu: np.ndarray, model) -> float:
+    """The surge force the nominal model says accelerates the vehicle: ``X - (C(nu) nu)_1 -
+    (D(nu) nu)_1`` (eq. 8's model, surge row), N.
+
+    Parameters
+    ----------
+    X : float
+        Surge thrust sent, N.
+    nu : ndarray, shape (6,)
+        Body velocity at CO [u, v, w, p, q, r], m/s and rad/s.
+    model : core.control.NominalModel
+    """
+    return float(X - (model.C(nu) @ nu)[0] - (model.D(nu) @ nu)[0])
+
+
+def unexplained_surge_force(m11: float, u0: float, u1: float, window_s: float,
+                            mean_model_force: float) -> float:
+    """``f_bar = M_11 (u1 - u0) / W - mean(X - (C nu)_1 - (D nu)_1)``, N (module docstring):
+    the mean surge force over the window that the command and the model do not explain."""
+    return m11 * (u1 - u0) / window_s - mean_model_force
+
+
+class SurgeResponseMonitor:
+    """Watches the surge thrust response tick by tick (module docstring).
+
+    Parameters
+    ----------
+    model : core.control.NominalModel
+        The controller's nominal model (its M_11, C and D surge rows).
+    config : SurgeMonitorConfig or None
+
+    Attributes (after each :meth:`update`; NaN until the window is full)
+    ----------
+    command_N : mean surge command over the window, N
+    residual_N : ``f_bar``, N (positive: pushed ahead harder than commanded)
+    closing_mps : mean closing speed of the sonar point, m/s (positive: towards the wall)
+    faulty : bool, surge not responding
+    direction : +1 pushed ahead (towards the wall), -1 pushed astern, 0 while not faulty
+    """
+
+    def __init__(self, model, config: SurgeMonitorConfig | None = None) -> None:
+        self.model = model
+        self.config = config or SurgeMonitorConfig()
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the window and the verdict (arming does so)."""
+        self._buf: deque[tuple[float, float, float, float, float]] = deque()
+        self._sum_f = self._sum_x = self._sum_c = 0.0
+        self.command_N = self.residual_N = self.closing_mps = math.nan
+        self.faulty = False
+        self.direction = 0
+        self._bad_dir = 0
+        self._bad_since: float | None = None
+        self._good_since: float | None = None
+        self.faulty_since: float | None = None
+
+    def update(self, t: float, X: float, nu: np.ndarray, closing_mps: float) -> str | None:
+        """Take one tick: the surge thrust ``X`` sent (N), the measured body velocity ``nu``
+        (6,) and the closing speed of the sonar point (m/s, NaN if unknown).
+
+        Returns
+        -------
+        "fault" when the surge has just been judged not responding, "recovered" when it has
+        just been judged responding again, else None.
+        """
+        cfg = self.config
+        nu = np.asarray(nu, dtype=float)
+        if not (math.isfinite(X) and np.isfinite(nu).all()):
+            self._buf.clear()   # no DVL velocity: the balance cannot be made; start over
+            self._sum_f = self._sum_x = self._sum_c = 0.0
+            self._bad_since = self._good_since = None
+            self._bad_dir = 0
+            return None
+        f = surge_model_force(X, nu, self.model)
+        c = closing_mps if math.isfinite(closing_mps) else 0.0
+        buf = self._buf
+        buf.append((t, float(nu[0]), f, X, c))
+        self._sum_f += f
+        self._sum_x += X
+        self._sum_c += c
+        while len(buf) > 2 and t - buf[1][0] >= cfg.window_s:
+            _, _, f0, x0, c0 = buf.popleft()
+            self._sum_f -= f0
+            self._sum_x -= x0
+            self._sum_c -= c0
+        span = t - buf[0][0]
+        if span < 0.9 * cfg.window_s:
+            return None
+        n = len(buf)
+        self.command_N = self._sum_x / n
+        self.closing_mps = self._sum_c / n
+        self.residual_N = unexplained_surge_force(float(self.model.M[0, 0]), buf[0][1], buf[-1][1],
+                                                  span, self._sum_f / n)
+        if not self.faulty:
+            # +1: astern commanded, pushed ahead, closing; -1: the mirror image
+            for d in (1, -1):
+                if (d * self.command_N <= -cfg.cmd_min_N and d * self.residual_N >= cfg.residual_min_N
+                        and d * self.closing_mps >= cfg.closing_min_mps):
+                    break
+            else:
+                d = 0
+            if d == 0 or d != self._bad_dir:
+                self._bad_dir = d
+                self._bad_since = t if d else None
+                return None
+            if t - self._bad_since >= cfg.detect_s:
+                self.faulty, self.faulty_since, self._good_since = True, t, None
+                self.direction = d
+                return "fault"
+            return None
+        good = (abs(self.command_N) >= cfg.cmd_min_N
+                and abs(self.residual_N) < 0.5 * cfg.residual_min_N)
+        if not good:
+            self._good_since = None
+            return None
+        if self._good_since is None:
+            self._good_since = t
+        if t - self._good_since >= cfg.clear_s:
+            self.faulty, self.faulty_since, self._bad_since = False, None, None
+            self.direction, self._bad_dir = 0, 0
+            return "recovered"
+        return None
+
+    def summary(self) -> str:
+        """The figures of the verdict, for alerts and mode reasons."""
+        return (f"mean X {self.command_N:+.1f} N over {self.config.window_s:g} s, surge force "
+                f"unexplained {self.residual_N:+.1f} N, closing {self.closing_mps:+.2f} m/s")

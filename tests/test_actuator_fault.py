@@ -1,0 +1,244 @@
+"""A surge thruster that stops answering (issue 13, the campaign's last collisions).
+
+The two runs that failed the 500-run ``paper-waves`` campaign (seed 1) are flown again
+exactly as the campaign wrote them (``sonarservo campaign paper-waves --runs 500 --seed 1
+--write-scenario 203 r203.toml``): the surge thruster sticks at about +10 N (towards the wall,
+the command it had as it stuck) and eqs. 7-8's full astern does nothing. Before the surge
+monitor (core.actuator_monitor) and the evasion (core.engine, core.control) run 203 touched
+the wall 15 times (4.1 mm deep) and run 242 came to 0.24 m of it. A healthy run never raises
+the alert.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from core.actuator_monitor import SurgeResponseMonitor
+from core.clock import run_lockstep
+from core.control import NominalModel, evasion_heading, terminal_speed
+from core.engine import Engine
+from sim.scenario import build, load_scenario, parse_scenario
+from sim.truth import sonar_xy
+
+CAMPAIGN_RUN = """
+[run]
+duration_s = 120.0
+seed = {seed}
+settle_s = 40.0
+[setpoint]
+x_d = 2.5
+psi_d_deg = 0.0
+z_d = 0.75
+ydot_d = 0.025
+[gains]
+kx = 0.7
+kz = 0.5
+kpsi = 0.35
+ku = 20.0
+kv = 10.0
+kw = 20.0
+kr = 4.0
+ki_x = 2.0
+ki_y = 2.0
+ki_z = 3.0
+[sonar]
+rate_hz = 2.0
+{tables}
+[[faults]]
+kind = "thruster"
+axis = "X"
+mode = "stuck"
+rearm_after_s = 2.0
+{fault}
+"""
+RUN_203 = CAMPAIGN_RUN.format(seed=1426395903, fault="start_s = 73.7997\nduration_s = 13.6352", tables="""
+[initial]
+x = 3.8354
+psi_deg = -29.2291
+z = 1.143
+[model]
+error = 0.0319
+[waves]
+height_m = 0.286
+period_s = 2.1553
+direction_deg = 1.9511
+reflection = 0.3986
+[current]
+speed_mps = 0.0521
+direction_deg = 314.2275""")
+RUN_242 = CAMPAIGN_RUN.format(seed=1587860352, fault="start_s = 46.9892\nduration_s = 6.8783", tables="""
+[initial]
+x = 4.3113
+psi_deg = -2.4502
+z = 0.7154
+[model]
+error = 0.1109
+[waves]
+height_m = 0.1739
+period_s = 2.5903
+direction_deg = 32.087
+reflection = 0.5807
+[current]
+speed_mps = 0.0741
+direction_deg = 352.0631""")
+
+#: a stuck surge thruster running astern, away from the wall (a stress run of this module's
+#: design, campaign draws of seed 77 run 7 with the fault set): before, it backed off to 8.8 m,
+#: out of the sonar's 8 m, and stayed in LOST WALL
+RUN_ASTERN = CAMPAIGN_RUN.format(seed=633692121, fault="start_s = 42.849\nduration_s = 17.24",
+                                 tables="""
+[initial]
+x = 2.1189
+psi_deg = 0.7388
+z = 0.3396
+[model]
+error = 0.1583
+[waves]
+height_m = 0.2901
+period_s = 2.2854
+direction_deg = -16.925
+reflection = 0.2675
+[current]
+speed_mps = 0.0415
+direction_deg = 193.3268""")
+
+
+class _Log:
+    """The engine's recorder interface, keeping its alerts and mode changes."""
+
+    def __init__(self) -> None:
+        self.alerts: list[tuple[float, str, str]] = []
+        self.modes: list[tuple[float, str, str]] = []
+
+    def write(self, kind: str, t: float, payload: dict) -> None:
+        if kind == "alert":
+            self.alerts.append((t, payload["level"], payload["text"]))
+        elif kind == "mode":
+            self.modes.append((t, payload["to"], payload["reason"]))
+
+
+def _fly(sc, duration: float) -> dict:
+    """Fly a scenario in lockstep as ``sonarservo run`` does (fault re-arms included) and
+    keep the truth: the sonar head's clearance to the wall, contacts, thrust while not armed."""
+    simulator, link, cfg = build(sc)
+    log = _Log()
+    engine = Engine(link, cfg, recorder=log)
+    assert engine.command({"op": "arm"})["ok"]
+    out = {"clearance": math.inf, "thrust_unarmed": 0.0, "x_at": {}}
+
+    def on_tick(eng) -> None:
+        if link.faults is not None:
+            link.faults.on_tick(eng, eng.t)
+        clear = simulator.world.clearance(sonar_xy(simulator.eta))
+        out["clearance"] = min(out["clearance"], clear)
+        if not simulator.armed:
+            out["thrust_unarmed"] = max(out["thrust_unarmed"], float(np.abs(simulator.thrust).max()))
+        out["x_at"][round(eng.t, 2)] = clear, eng.estimate.x   # true, estimated
+
+    run_lockstep(engine, link, duration, on_tick)
+    out.update(engine=engine, log=log, contacts=list(simulator.contacts))
+    return out
+
+
+def _surge_alerts(log: _Log) -> list[tuple[float, str, str]]:
+    """The monitor's own alerts (the mode changes it causes raise theirs too)."""
+    return [a for a in log.alerts if a[2].startswith("surge not responding")]
+
+
+def test_stuck_surge_driving_into_the_wall_is_evaded_held_off_and_cut_only_when_clear():
+    """Run 203: stuck +10 N at 73.8 s for 13.6 s. Before: 15 contacts from 82.9 s."""
+    r = _fly(parse_scenario(RUN_203, "r203", "campaign seed 1 run 203"), 92.0)
+    log, eng = r["log"], r["engine"]
+    assert r["contacts"] == [] and r["clearance"] > 1.0, (r["contacts"], r["clearance"])
+    (t_alert, level, text), = _surge_alerts(log)
+    assert level == "alarm" and 73.8 < t_alert < 73.8 + 4.0, (t_alert, text)
+    assert "unexplained" in text and "closing" in text and "N ahead" in text
+    # the evasion: TOO NEAR with the reason, turned well off the wall, full sway
+    evading = [m for m in log.modes if m[1] == "TOO NEAR" and "surge not responding" in m[2]]
+    assert evading and evading[0][0] == t_alert and "yawing to" in evading[0][2]
+    # FAILSAFE (thrusters cut) only once clear, x >= x_d 2.5 m, never near the wall
+    (t_fs, _, why), = [m for m in log.modes if m[1] == "FAILSAFE"]
+    assert "clear of the wall" in why and "disarmed" in why, why
+    assert r["x_at"][round(t_fs, 2)][1] >= 2.5 and r["x_at"][round(t_fs, 2)][0] > 2.0
+    assert r["thrust_unarmed"] == 0.0          # disarmed: zero thrust, stuck or not
+    # the operator re-arms 2 s after the fault cleared and the wall is taken up again
+    assert [m[1] for m in log.modes if m[0] > t_fs] == ["SEARCHING", "SERVOING"]
+    assert eng.mode == "SERVOING"
+
+
+def test_stuck_surge_that_frees_itself_is_evaded_then_servoing_resumes_without_failsafe():
+    """Run 242: stuck +10 N at 47.0 s for 6.9 s. Before: 0.24 m from the wall."""
+    r = _fly(parse_scenario(RUN_242, "r242", "campaign seed 1 run 242"), 62.0)
+    log, eng = r["log"], r["engine"]
+    assert r["contacts"] == [] and r["clearance"] > 1.0, (r["contacts"], r["clearance"])
+    (t_alert, _, _), = _surge_alerts(log)
+    assert 47.0 < t_alert < 47.0 + 4.0
+    back = [a for a in log.alerts if a[2].startswith("surge responding again")]
+    assert back and 47.0 + 6.88 < back[0][0] < 47.0 + 6.88 + 4.0, back
+    assert "FAILSAFE" not in [m[1] for m in log.modes] and eng.mode == "SERVOING"
+
+
+def test_stuck_surge_running_away_from_the_wall_is_cut_at_once_and_taken_up_after_rearm():
+    """Stuck at +33 N astern (against X ahead) at 42.8 s for 17.2 s."""
+    r = _fly(parse_scenario(RUN_ASTERN, "astern", "stuck astern"), 64.0)
+    log, eng = r["log"], r["engine"]
+    (t_alert, _, text), = _surge_alerts(log)
+    assert 42.8 < t_alert < 42.8 + 4.0 and "N astern" in text
+    (t_fs, _, why), = [m for m in log.modes if m[1] == "FAILSAFE"]
+    assert t_fs == t_alert and "pushed astern" in why and "disarmed" in why
+    assert r["x_at"][round(t_fs, 2)][0] < 4.0 and r["thrust_unarmed"] == 0.0
+    assert [m[1] for m in log.modes if m[0] > t_fs] == ["SEARCHING", "SERVOING"]
+    assert eng.mode == "SERVOING" and r["contacts"] == []
+
+
+@pytest.mark.parametrize("name,seed", [(n, s) for n in ("paper-calm", "paper-waves") for s in (1, 2, 3)])
+def test_healthy_paper_runs_never_raise_the_surge_alert(name, seed):
+    r = _fly(replace(load_scenario(name), seed=seed), 120.0)
+    mon = r["engine"].surge_monitor
+    assert math.isfinite(mon.residual_N)       # the monitor was watching all along
+    assert not [a for a in r["log"].alerts if "surge" in a[2]] and not mon.faulty
+    assert r["engine"].mode == "SERVOING"
+
+
+def test_monitor_flags_a_surge_that_does_not_follow_astern_and_clears_when_it_does():
+    """The monitor on the nominal model's own surge row: a vehicle that obeys it never looks
+    faulty; one pushed by a thruster stuck at +10 N while -40 N is sent does within
+    window + detect time; once the thrust obeys again it clears."""
+    model = NominalModel.from_params()
+    m11, dt = float(model.M[0, 0]), 0.02
+
+    def fly(seconds, X_sent, X_real, u, t, mon):
+        events = []
+        for _ in range(int(round(seconds / dt))):
+            nu = np.array([u, 0, 0, 0, 0, 0.0])
+            drag = float((model.D(nu) @ nu)[0])
+            u += dt * (X_real - drag) / m11
+            t += dt
+            ev = mon.update(t, X_sent, np.array([u, 0, 0, 0, 0, 0.0]), u)  # facing the wall
+            if ev:
+                events.append((round(t, 2), ev))
+        return u, t, events
+
+    mon = SurgeResponseMonitor(model)
+    u, t, ev = fly(10.0, -40.0, -40.0, 0.3, 0.0, mon)       # healthy, backing off hard
+    assert ev == [] and abs(mon.residual_N) < 1.0
+    u, t, ev = fly(5.0, -40.0, 10.0, 0.0, t, mon)           # stuck ahead
+    assert ev and ev[0][1] == "fault" and ev[0][0] <= t - 5.0 + 2.0 + 1.0 + 0.05
+    assert mon.residual_N == pytest.approx(50.0, abs=1.0)
+    u, t, ev = fly(5.0, -20.0, -20.0, u, t, mon)            # free again
+    assert [e[1] for e in ev] == ["recovered"] and not mon.faulty
+
+
+def test_evasion_heading_turns_far_enough_that_full_sway_outruns_the_stuck_surge():
+    """Into the wall at heading a: u_F cos a - v_max sin a < 0 (terminal speeds)."""
+    model = NominalModel.from_params()
+    v_max = terminal_speed(20.0, 15.0, 150.0)
+    for force, deg in ((0.0, 45.0), (10.0, 65.0), (40.0, 80.0)):
+        a = evasion_heading(force, model, +1)
+        assert math.degrees(a) == pytest.approx(deg, abs=0.6), force
+        assert evasion_heading(force, model, -1) == -a
+        u_f = terminal_speed(force, 12.0, 60.0)
+        assert u_f * math.cos(a) - v_max * math.sin(a) < -0.1
