@@ -54,7 +54,7 @@ MAX_PENDING = 200_000
 WINDOW_OPEN_S = 0.001   # the writer works from this long after a tick ended (the loop's own after-tick work) ...
 WINDOW_SHARE = 0.6      # ... to this share of the loop's period after the tick began
 MAX_DEFER_S = 0.05      # and waits no longer than this for such a window
-_clock = time.perf_counter
+_clock, _sleep = time.perf_counter, time.sleep  # the writer's pacing (tests inject a clock)
 _STOP = object()
 
 
@@ -290,7 +290,7 @@ class McapRecorder:
                 if prev + WINDOW_SHARE * period <= t1 + WINDOW_OPEN_S or now - t0 > period:
                     return  # no idle time before it, or it overran its period: not a paced loop now
                 wake = t0 + (t1 - prev) + WINDOW_OPEN_S  # as long as the last one
-            time.sleep(min(max(wake - now, 0.0005), give_up - now))
+            _sleep(min(max(wake - now, 0.0005), give_up - now))
 
     def _batch_wake(self, after: float) -> float:
         """When to wake for the next batch: the loop's first idle window (as predicted from its

@@ -1,0 +1,85 @@
+"""The MCAP writer thread keeps out of the loop's way: it works while the loop is idle (an
+injected clock drives its pacing), and a recording written that way, in real time, is whole
+and replays exactly."""
+from __future__ import annotations
+
+import pytest
+
+from core.clock import run_realtime
+from core.engine import Engine
+from core.recording import writer as W
+from core.recording.replay import load_inputs, replay
+from sim.scenario import build, load_scenario
+
+P = 0.020     # the loop's period, s
+DUR = 0.0004  # a tick's work, s
+
+
+class FakeLoop:
+    """A loop ticking every ``period`` from ``base``, each tick ``dur`` long, as the tap notes
+    it, on a clock that only the writer's sleeping advances."""
+
+    def __init__(self, rec: W.McapRecorder, monkeypatch, dur: float = DUR, period: float = P) -> None:
+        self.rec, self.base, self.dur, self.period, self.slept = rec, 100.0, dur, period, []
+        monkeypatch.setattr(W, "_clock", lambda: self.now)
+        monkeypatch.setattr(W, "_sleep", self.sleep)
+        self.at(self.base + period + dur)  # the second tick just ended
+
+    def at(self, now: float) -> None:
+        self.now = now
+        start = self.base + ((now - self.base) // self.period) * self.period
+        rec = self.rec
+        rec._tick_prev, rec._tick_start = start - self.period, start
+        rec._tick_end = start + self.dur if now >= start + self.dur else start - self.period + self.dur
+
+    def sleep(self, s: float) -> None:
+        self.slept.append(s)
+        self.at(self.now + s)
+
+    def idle(self) -> bool:
+        """The tick is over (plus the window's opening delay) and the next not close."""
+        start = self.rec._tick_start
+        return start + self.dur + W.WINDOW_OPEN_S <= self.now <= start + W.WINDOW_SHARE * self.period
+
+
+@pytest.fixture
+def rec(tmp_path):
+    r = W.McapRecorder(tmp_path / "w.mcap")
+    r.close()  # its thread gone: the test drives the pacing alone
+    return r
+
+
+def test_the_writer_starts_an_item_only_while_the_loop_is_idle(rec, monkeypatch):
+    loop = FakeLoop(rec, monkeypatch)
+    rec._await_window()                      # the tick just ended: wait for the window to open
+    assert loop.idle() and sum(loop.slept) == pytest.approx(W.WINDOW_OPEN_S)
+    start = rec._tick_start
+    loop.at(start + 0.7 * P)                 # too close to the next tick: wait until after it
+    rec._await_window()
+    assert loop.idle() and rec._tick_start == pytest.approx(start + P)
+    loop.at(rec._tick_start + P + 0.0002)    # a tick in progress
+    rec._await_window()
+    assert loop.idle()
+
+
+def test_the_writer_does_not_wait_for_a_loop_that_has_no_idle_time_or_has_stopped(rec, monkeypatch):
+    loop = FakeLoop(rec, monkeypatch, period=0.0005)  # lockstep at full speed: ticks back to back
+    rec._await_window()
+    assert loop.slept == []
+    loop = FakeLoop(rec, monkeypatch)
+    rec._tick_prev, rec._tick_start, rec._tick_end = 98.98, 99.0, 99.0 + DUR  # last tick a second ago
+    rec._await_window()
+    assert loop.slept == []
+
+
+def test_a_recording_written_in_real_time_is_whole_and_replays_exactly(tmp_path):
+    sim, link, cfg = build(load_scenario("paper-calm"), 1)
+    rec = W.McapRecorder(tmp_path / "paced.mcap")  # not lossless: a real-time core's recorder
+    eng = Engine(rec.tap(link), cfg, recorder=rec)
+    rec.attach(eng, {"scenario": "paper-calm", "seed": 1})
+    eng.command({"op": "arm"})
+    run_realtime(eng, link, duration=3.0)
+    rec.close()
+    assert rec.frames_dropped == 0 and rec.records_dropped == 0 and rec.error is None
+    rep = replay(load_inputs(tmp_path / "paced.mcap"))
+    assert rep["ticks"] >= 100 and rep["exact"] and rep["ticks_mode_differs"] == 0
