@@ -539,18 +539,22 @@ def evasion_heading(surge_force_N: float, model: "NominalModel", side: int) -> f
     return (1.0 if side >= 0 else -1.0) * math.radians(min(hi, max(lo, a)))
 
 
-def evasion_control(psi: float, r: float, psi_e: float, model: "NominalModel") -> np.ndarray:
+def evasion_control(psi: float, nu: np.ndarray, psi_e: float, model: "NominalModel") -> np.ndarray:
     """Surge, sway and yaw of the evasion (the heave row is the caller's), before saturation.
 
     ``X = -EVADE_ASTERN_FRACTION X_max``; ``Y = sign(psi_e) Y_max`` (full sway away from the
     wall once turned: its {I} x component is ``-Y_max sin|psi|``); yaw to ``psi_e`` with the
-    nominal model's yaw row, ``N = I_z (-w^2 e_psi - 2 w r) + (N_r + N_|r|r |r|) r``
-    (w = :data:`EVADE_YAW_OMEGA`).
+    nominal model's yaw row as eq. 8 writes it, ``N = I_z (-w^2 e_psi - 2 w r) + (C(nu) nu)_N
+    + (D(nu) nu)_N`` (w = :data:`EVADE_YAW_OMEGA`): the C term cancels the Munk moment
+    ``(M_22 - M_11) u v`` of the crabbing hull (6.5 N m of the 8 N m limit with 40 N stuck
+    ahead and full sway), which would otherwise hold the heading 10 deg short.
 
     Parameters
     ----------
-    psi, r : float
-        Wall-relative yaw (rad) and yaw rate (rad/s).
+    psi : float
+        Wall-relative yaw, rad.
+    nu : ndarray, shape (6,)
+        Body velocity at CO [u, v, w, p, q, r], m/s and rad/s.
     psi_e : float
         Evasion heading, rad (:func:`evasion_heading`).
     model : NominalModel
@@ -560,10 +564,11 @@ def evasion_control(psi: float, r: float, psi_e: float, model: "NominalModel") -
     ndarray, shape (4,)
         X, Y (N), Z = 0, N (N m).
     """
-    w = EVADE_YAW_OMEGA
+    nu = np.asarray(nu, dtype=float)
+    w, r = EVADE_YAW_OMEGA, float(nu[5])
     e = wrap(psi - psi_e)
     iz = float(model.M[5, 5])
-    n = iz * (-w * w * e - 2.0 * w * r) + (float(model.Dl[5]) + float(model.Dq[5]) * abs(r)) * r
+    n = iz * (-w * w * e - 2.0 * w * r) + float(((model.C(nu) + model.D(nu)) @ nu)[5])
     tm = model.tau_max
     return np.array([-EVADE_ASTERN_FRACTION * float(tm[0]), math.copysign(float(tm[1]), psi_e),
                      0.0, n])

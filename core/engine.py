@@ -791,7 +791,8 @@ class Engine:
         self._station_keep(est)
         ev = self._evasion
         psi = est.psi if math.isfinite(est.psi) else ev["psi_e"]
-        xyn = evasion_control(psi, _finite(est.r), ev["psi_e"], self.model)
+        nu = np.array([_finite(est.u), _finite(est.v), _finite(est.w), 0.0, 0.0, _finite(est.r)])
+        xyn = evasion_control(psi, nu, ev["psi_e"], self.model)
         tau_raw = self.tau_raw.copy()
         tau_raw[[0, 1, 3]] = xyn[[0, 1, 3]]
         tau, sat = saturate(tau_raw, self.model.tau_max)

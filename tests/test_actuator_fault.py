@@ -105,6 +105,28 @@ reflection = 0.2675
 speed_mps = 0.0415
 direction_deg = 193.3268""")
 
+#: the largest stuck surge there is: full ahead (the approach's +40 N) from 4.5 m in calm
+#: water, towards the wall at its terminal 0.72 m/s. Before: 48 contacts from 7.3 s (3.0 mm)
+FULL_AHEAD = """
+[run]
+duration_s = 40.0
+seed = 1
+[setpoint]
+x_d = 2.5
+[initial]
+x = 4.5
+psi_deg = 0.0
+z = 0.75
+[sonar]
+rate_hz = 2.0
+[[faults]]
+kind = "thruster"
+start_s = 0.5
+duration_s = 20.0
+axis = "X"
+mode = "stuck"
+"""
+
 
 class _Log:
     """The engine's recorder interface, keeping its alerts and mode changes."""
@@ -179,6 +201,18 @@ def test_stuck_surge_that_frees_itself_is_evaded_then_servoing_resumes_without_f
     back = [a for a in log.alerts if a[2].startswith("surge responding again")]
     assert back and 47.0 + 6.88 < back[0][0] < 47.0 + 6.88 + 4.0, back
     assert "FAILSAFE" not in [m[1] for m in log.modes] and eng.mode == "SERVOING"
+
+
+def test_surge_stuck_full_ahead_on_the_approach_is_turned_80_deg_off_and_never_touches():
+    r = _fly(parse_scenario(FULL_AHEAD, "full", "stuck full ahead"), 20.0)
+    log = r["log"]
+    (t_alert, _, _), = _surge_alerts(log)
+    assert t_alert < 0.5 + 5.0
+    evading = [m for m in log.modes if m[1] == "TOO NEAR"]
+    assert "yawing to +80 deg" in evading[0][2]
+    assert r["contacts"] == [] and r["clearance"] > 0.6, r["clearance"]
+    (t_fs, _, why), = [m for m in log.modes if m[1] == "FAILSAFE"]
+    assert r["x_at"][round(t_fs, 2)][1] >= 2.5 and "clear of the wall" in why
 
 
 def test_stuck_surge_running_away_from_the_wall_is_cut_at_once_and_taken_up_after_rearm():
