@@ -33,7 +33,8 @@ def test_vehicle_that_diverges_within_its_bounds_fails_the_run_in_one_line(tmp_p
     f = tmp_path / "tumble.toml"
     undamped = "\n".join(f"{k} = 0.0" for k in ("Xu", "Yv", "Zw", "Kp", "Mq", "Nr",
                                                  "Xuu", "Yvv", "Zww", "Kpp", "Mqq", "Nrr"))
-    f.write_text(f"[run]\nduration_s = 20\n[vehicle]\nm = 4.0\nthrust_gain = 3.0\n{undamped}\n")
+    # started 6 m off the wall (at 4 m it reaches the wall first: a collision, also one line)
+    f.write_text(f"[run]\nduration_s = 20\n[initial]\nx = 6.0\n[vehicle]\nm = 4.0\nthrust_gain = 3.0\n{undamped}\n")
     assert main([str(f)]) == 1
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("sonarservo run: the simulated vehicle diverged (")
