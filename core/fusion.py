@@ -74,7 +74,9 @@ class Estimate:
     z : float
         Depth of CO, m (latest depth sample; NaN if none).
     ydot : float
-        Velocity of the sonar point along the wall ({I} y), m/s: second row of eq. 2 times v1.
+        Velocity of the vehicle (CO) along the wall ({I} y), m/s: second row of eq. 2 times the
+        DVL's body velocity, as the paper's Fig. 9 shows it (the sonar head adds its own
+        ``l_x r`` swing when the vehicle yaws, which is not the vehicle's speed).
     u, v, w : float
         Body velocity of CO over the ground, m/s (DVL, held through short dropouts; 0 after
         the DVL timeout).
@@ -134,7 +136,8 @@ def distance_rate(psi: float, phi: float, theta: float, v1: np.ndarray) -> float
 def along_wall_rate(psi: float, phi: float, theta: float, v1: np.ndarray) -> float:
     """Velocity along the wall, ``ydot = J1^2(eta2) v1`` (second row of paper eq. 2).
 
-    Parameters as :func:`distance_rate`; returns m/s.
+    Parameters as :func:`distance_rate` (``v1`` the velocity of the point whose speed along
+    the wall is wanted: the estimate's ``ydot`` is CO's); returns m/s.
     """
     return float(J1(phi, theta, psi)[1] @ v1)
 
@@ -385,7 +388,7 @@ class WallEstimator:
             elif not math.isfinite(z):
                 status = "no depth yet"
         inp = tick.inp
-        ydot = (along_wall_rate(tick.psi, inp.phi, inp.theta, np.asarray(inp.v1))
+        ydot = (along_wall_rate(tick.psi, inp.phi, inp.theta, np.asarray(uvw))
                 if math.isfinite(tick.psi) else math.nan)
         psi = wrap(tick.psi) if math.isfinite(tick.psi) else tick.psi  # integrated unwrapped
         var_x, var_psi = self.variance_at(t) if math.isfinite(tick.x) else (math.inf, math.inf)

@@ -120,11 +120,12 @@ rate_hz = 2.0
 PAPER_WAVES = PAPER_CALM.replace("# Paper section III-A: no disturbances.",
                                  "# Paper section III-B: medium-height waves.") + """
 [waves]
-# the paper gives no direction: 15 deg off the wall normal (off the bow at the setpoint), so
-# that the strip loads turn the vehicle, reflected by the concrete wall (docs/VEHICLE.md §5)
+# the paper gives no direction: 30 deg off the wall normal (off the bow at the setpoint), so
+# that the strip loads turn the vehicle by a couple of degrees as the paper's waves did,
+# reflected by the concrete wall (docs/VEHICLE.md §5, docs/SIMULATOR.md)
 height_m = 0.15
 period_s = 1.5
-direction_deg = 15.0
+direction_deg = 30.0
 reflection = 0.9
 """
 

@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from core.fossen import SONAR_LEVER_ARM, J1, skew, wrap
+from core.fossen import SONAR_LEVER_ARM, J1, wrap
 
 
 def true_wall_state(eta, nu, wall: Any, lever_arm=SONAR_LEVER_ARM
@@ -26,14 +26,16 @@ def true_wall_state(eta, nu, wall: Any, lever_arm=SONAR_LEVER_ARM
     Returns
     -------
     x : sonar-to-wall distance, m; psi : wall-relative yaw, rad; z : depth of CO, m;
-    ydot : velocity of the sonar point along the wall ({I} y), m/s.
+    ydot : velocity of the vehicle (CO) along the wall ({I} y), m/s: the vehicle's speed, as
+    the paper's Fig. 9 and the core's estimate give it (not the sonar head's, which swings
+    by ``l_x r`` when waves yaw the vehicle).
     """
     eta = np.asarray(eta[:6], dtype=float)
     nu = np.asarray(nu[:6], dtype=float)
     r_s = np.asarray(lever_arm, dtype=float)
     R = J1(*eta[3:6])
     psn, pse, _ = eta[0:3] + R @ r_s                  # the sonar's NED position
-    vn, ve, _ = R @ (nu[0:3] + skew(nu[3:6]) @ r_s)   # its velocity v + omega x r_s, in NED
+    vn, ve, _ = R @ nu[0:3]                           # CO's velocity, in NED
     a = math.radians(wall.normal_deg)
     nn, ne = math.cos(a), math.sin(a)          # wall normal into the wall, NED
     dist = nn * (wall.point[0] - psn) + ne * (wall.point[1] - pse)

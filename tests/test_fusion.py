@@ -53,7 +53,8 @@ def test_psi_exact_and_distance_within_1e5_m_of_closed_form_over_10s_of_turning(
         t = k * DT
         feed(est, t, u, v_co, r)
         e = est.propagate(t)
-        x, psi, ydot = closed_form(t, x0, psi0, u, v_s, r)
+        x, psi, _ = closed_form(t, x0, psi0, u, v_s, r)
+        ydot = u * math.sin(psi) + v_co * math.cos(psi)  # the vehicle's (CO's), not the sonar's
         worst_x = max(worst_x, abs(e.x - x))
         worst_psi = max(worst_psi, abs(e.psi - psi))
         worst_ydot = max(worst_ydot, abs(e.ydot - ydot))
@@ -65,14 +66,17 @@ def test_psi_exact_and_distance_within_1e5_m_of_closed_form_over_10s_of_turning(
     assert abs(e.x - x0) > 2.0 and e.psi == pytest.approx(psi0 + 0.5)
 
 
-def test_lever_arm_turns_yaw_rate_into_sway_of_the_sonar():
+def test_lever_arm_turns_yaw_rate_into_sway_of_the_sonar_but_not_of_the_vehicle():
     est = WallEstimator()
     feed(est, 0.0, 0.0, 0.0, 0.2)
     est.propagate(0.0)
     est.on_fix(fix(0.0, 2.0, 0.0))
     feed(est, DT, 0.0, 0.0, 0.2)
     e = est.propagate(DT)
-    assert e.ydot == pytest.approx(L * 0.2 * math.cos(e.psi), rel=1e-12)
+    # turning on the spot: the sonar head swings along the wall at L r, so x changes as
+    # -J1^1 (0, L r, 0) (trapezoid over one tick), but the vehicle's speed along the wall is 0
+    assert e.x == pytest.approx(2.0 + L * 0.2 * 0.5 * (math.sin(0.0) + math.sin(e.psi)) * DT, rel=1e-9)
+    assert e.ydot == 0.0
     assert e.u == 0.0 and e.v == 0.0 and e.r == 0.2   # velocities reported at CO
 
 

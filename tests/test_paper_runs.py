@@ -8,6 +8,7 @@ import json
 import pytest
 
 from core.recorder import read_log
+from sim.experiments.executor import run_tasks
 from sim.experiments.run import main, run_scenario
 from sim.scenario import load_scenario
 
@@ -34,10 +35,25 @@ def test_paper_calm_meets_the_papers_steady_state_bounds(seed):
     _check(s, CALM)
 
 
+def _waves_summary(seed: int) -> dict:
+    return run_scenario(load_scenario("paper-waves"), seed, keep_series=False)["summary"]
+
+
+@pytest.fixture(scope="module")
+def waves_runs() -> dict[int, dict]:
+    return dict(zip(WAVES_SEEDS, run_tasks(_waves_summary, list(WAVES_SEEDS), jobs=2)))
+
+
 @pytest.mark.parametrize("seed", WAVES_SEEDS)
-def test_paper_waves_meets_the_papers_bounds_under_medium_waves(seed):
-    s = run_scenario(load_scenario("paper-waves"), seed, keep_series=False)["summary"]
-    _check(s, WAVES)
+def test_paper_waves_meets_the_papers_bounds_under_medium_waves(waves_runs, seed):
+    _check(waves_runs[seed], WAVES)
+
+
+def test_paper_waves_turn_the_vehicle_by_2_to_10_deg_as_the_papers_waves_did(waves_runs):
+    """The paper's medium waves kept the yaw within +-10 deg; waves that hardly turn the
+    vehicle would leave the yaw loop untested (issue: worst over seeds 1-10 in 2-10 deg)."""
+    worst = max(s["epsi_max_deg"] for s in waves_runs.values())
+    assert 2.0 <= worst <= 10.0, worst
 
 
 def test_paper_calm_converges_from_4m_and_25deg_within_the_settle_time():

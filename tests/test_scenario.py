@@ -22,7 +22,7 @@ def test_builtin_paper_calm_has_the_papers_figures():
 
 def test_builtin_paper_waves_adds_the_medium_waves():
     sc = load_scenario("paper-waves")
-    assert sc.waves == {"height_m": 0.15, "period_s": 1.5, "direction_deg": 15.0, "reflection": 0.9}
+    assert sc.waves == {"height_m": 0.15, "period_s": 1.5, "direction_deg": 30.0, "reflection": 0.9}
     assert sc.setpoint == load_scenario("paper-calm").setpoint
 
 
