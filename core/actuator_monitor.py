@@ -15,9 +15,9 @@ actuator fault). Over a sliding window of ``window_s`` the mean unexplained forc
     f_bar = M_11 (u(t) - u(t - W)) / W - mean over W of (X - (C nu)_1 - (D nu)_1),
 
 (:func:`unexplained_surge_force`). Wave loads are zero-mean over whole periods and a 2 s window
-spans most of one (periods 1.5-3 s), so in the 0.05-0.30 m waves of the campaign ``f_bar``
-stays within a few newtons (docs/SCENARIOS.md "Campaign"); a surge thruster stuck at +10 N
-while the controller commands -40 N shows as about +50 N.
+spans most of one (periods 1.5-3 s): in paper-waves (seeds 1-3) ``f_bar`` stays within
+-11..+15 N (99 % within 9 N), in paper-calm within 1 N; a surge thruster stuck at +10 N while
+the controller commands -40 N shows as about +50 N (docs/SCENARIOS.md "Campaign").
 
 **Surge not responding** (:attr:`SurgeResponseMonitor.faulty`): for ``detect_s`` without a
 break, the window's mean command is astern (away from the wall) by at least ``cmd_min_N``, the
