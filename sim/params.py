@@ -77,9 +77,12 @@ PARAM_BOUNDS: dict[str, tuple[float, float, str]] = {
     "r_bb": (-0.2, 0.2, "m"),
     "buoy_excess_N": (-20.0, 20.0, "N"),
     **{k: (0.0, 10.0 * DEFAULT_PARAMS[k], "") for k in (
-        "Xud", "Yvd", "Zwd", "Kpd", "Mqd", "Nrd",
+        "Xud", "Yvd", "Kpd", "Mqd", "Nrd",
         "Xu", "Yv", "Zw", "Kp", "Mq", "Nr",
         "Xuu", "Yvv", "Zww", "Kpp", "Mqq", "Nrr")},
+    # heave added mass 8x: the strip wave loads scale with it, and at 10x (450 kg) waves 30 deg
+    # off the bow pitch the vehicle past 85 deg in 3.4 s (paper-waves, seed 1); 8x flies
+    "Zwd": (0.0, 8.0 * DEFAULT_PARAMS["Zwd"], ""),
     "tau_max": (0.1, 10.0, "x the reference, per axis"),
     "T_thr": (0.0, 2.0, "s"),
     "thrust_gain": (0.1, 3.0, ""),
