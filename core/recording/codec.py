@@ -47,17 +47,23 @@ def stamp(ns: int) -> dict:
     return {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}
 
 
-def image_message(fr: M.SonarFrame, ns: int) -> dict:
-    """``foxglove.CompressedImage`` of a frame's 8-bit image as PNG (lossless: the replay
-    gets the same bytes; rows = range bins, columns = beams). OpenCV's encoder runs without
-    the GIL, so the loop thread is not held up while a 3000 x 256 frame is encoded."""
+def image_png(fr: M.SonarFrame) -> bytes:
+    """A frame's 8-bit image as PNG (lossless: the replay gets the same bytes; rows = range
+    bins, columns = beams). OpenCV's encoder runs without the GIL, so the loop thread is not
+    held up while a 3000 x 256 frame is encoded."""
     import cv2
     ok, png = cv2.imencode(".png", np.ascontiguousarray(fr.image, dtype=np.uint8),
                            [cv2.IMWRITE_PNG_COMPRESSION, 1])
     if not ok:
         raise ValueError("PNG encoding of the sonar image failed")
+    return png.tobytes()
+
+
+def image_message(fr: M.SonarFrame, ns: int, png: bytes | None = None) -> dict:
+    """``foxglove.CompressedImage`` of a frame's image as PNG (``png``: :func:`image_png`
+    of it, if already encoded)."""
     return {"timestamp": stamp(ns), "frame_id": "sonar_image", "format": "png",
-            "data": base64.b64encode(png.tobytes()).decode("ascii")}
+            "data": base64.b64encode(image_png(fr) if png is None else png).decode("ascii")}
 
 
 def _f(v: Any) -> float:

@@ -52,7 +52,7 @@ BATCH_S = 0.1   # the writer thread wakes this often and writes what is queued
 MAX_PENDING_FRAMES = 8
 MAX_PENDING = 200_000
 WINDOW_OPEN_S = 0.001   # the writer works from this long after a tick ended (the loop's own after-tick work) ...
-WINDOW_SHARE = 0.6      # ... to this share of the loop's period after the tick began
+WINDOW_SHARE = 0.5      # ... to this share of the loop's period after the tick began
 MAX_DEFER_S = 0.05      # and waits no longer than this for such a window
 _clock, _sleep = time.perf_counter, time.sleep  # the writer's pacing (tests inject a clock)
 _STOP = object()
@@ -359,7 +359,9 @@ class McapRecorder:
                 if name == "SonarFrame":
                     try:
                         ns = max(0, int(round(s.t * 1e9)))
-                        self._msg(S.IMAGE_TOPIC, S.IMAGE_SCHEMA, s.t, codec.image_message(s, ns))
+                        png = codec.image_png(s)  # long, without the GIL; what follows holds it
+                        self._await_window()
+                        self._msg(S.IMAGE_TOPIC, S.IMAGE_SCHEMA, s.t, codec.image_message(s, ns, png))
                         self._msg(S.SONAR_TOPIC, S.SAMPLE_SCHEMAS[name], s.t, codec.frame_to_json(s))
                         self.frames += 1
                     finally:  # a frame that failed frees its place too (a lossless loop waits on it)
@@ -390,6 +392,7 @@ class McapRecorder:
                 self._msg(f"{S.PREFIX}/tick", S.TICK_SCHEMA, t, {k: v for k, v in rec.items() if k != "kind"})
             elif kind == "fix":
                 self._msg(f"{S.PREFIX}/fix", S.FIX_SCHEMA, t, X.fix_message(rec))
+                self._await_window()  # the scene (every return) is the longest message to build
                 self._msg(f"{S.PREFIX}/wall_points", S.SCENE_UPDATE_SCHEMA, t, X.wall_scene(rec, ns))
             else:
                 log = {"mode": X.mode_log, "alert": X.alert_log, "command": X.command_log}.get(kind)
