@@ -55,6 +55,10 @@ REPLAY_BINDINGS = [
 _TAKEN = {k.strip() for b in REPLAY_BINDINGS for k in b.key.split(",")}
 #: the live screen's own actions that the replay keys replace
 _REPLACED = {"scale_step(0.1)", "scale_step(10)", "toggle_segments", "cycle_scale"}
+#: live keys that still do something here, and stay in the footer; the command keys (arm,
+#: step, type, revert, save) stay bound, so that pressing one says "replay: read-only", but
+#: leave the footer to the replay keys
+_SHOWN_LIVE = {"stop", "help", "toggle_fits", "quit"}
 
 
 def _live_kept() -> list[Binding]:
@@ -62,9 +66,9 @@ def _live_kept() -> list[Binding]:
     for b in MainScreen.BINDINGS:
         keys = [k for k in (k.strip() for k in b.key.split(",")) if k not in _TAKEN]
         if keys and b.action not in _REPLACED:
-            out.append(b if len(keys) == len(b.key.split(",")) else
-                       Binding(",".join(keys), b.action, b.description, show=b.show,
-                               priority=b.priority, tooltip=b.tooltip, id=b.id))
+            out.append(Binding(",".join(keys), b.action, b.description,
+                               show=b.show and b.id in _SHOWN_LIVE, priority=b.priority,
+                               tooltip=b.tooltip, id=b.id))
     return out
 
 

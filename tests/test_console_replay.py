@@ -193,6 +193,18 @@ async def test_help_and_palette_list_the_replay_keys(recording):
 
 
 @run_async
+async def test_footer_shows_the_replay_keys_and_not_the_refused_commands(recording):
+    from textual.widgets import Footer
+    app = _app(recording, FakeClock())
+    async with app.run_test(size=SIZE) as pilot:
+        await pilot.pause()
+        shown = {b.id for _, b, enabled, _ in app.screen.active_bindings.values() if b.show}
+        assert {"stop", "help", "replay_pause", "replay_step_next", "replay_goto"} <= shown
+        assert not shown & {"arm", "disarm", "step_up", "step_down", "edit", "revert", "save_defaults"}
+        assert app.screen.query_one(Footer).display
+
+
+@run_async
 async def test_a_recording_without_frames_shows_the_returns_and_says_no_frames(tmp_path):
     path = write_recording(tmp_path / "noframes.mcap", frame_every=0, seconds=2.0)
     player = RecordingPlayer(path, clock=FakeClock())
