@@ -254,9 +254,20 @@ def test_command_flood_from_four_sockets_never_starves_thrust_and_stop_still_lan
         # two seconds of core time under the flood: thrust went out every period, on the wall
         # clock (the loop's own period is measured there now; it was link time, 20.0 ms, before)
         tel = _newest(client, t_flood + 2.0, timeout=20)
+        # and the flood was real: over 1000 of its commands dropped by the rate limit (on a
+        # loaded machine the flooding threads may need longer than 2 s to get there)
+        box = {"tel": tel}
+
+        def dropped_many() -> bool:
+            t = client.poll_telemetry()
+            if t is not None:
+                box["tel"] = t
+            return box["tel"]["commands"]["dropped"] > 1000
+        assert wait_for(dropped_many, 20, 0.02), box["tel"]["commands"]
         stop_flood.set()
         assert tel["mode"] == "FAILSAFE" and tel["tau"] == [0.0, 0.0, 0.0, 0.0]
-        assert tel["commands"]["dropped"] > 1000
+        tel = box["tel"]
+        assert tel["mode"] == "FAILSAFE" and tel["tau"] == [0.0, 0.0, 0.0, 0.0]
         assert tel["loop"]["period_ms_max"] < 250.0, tel["loop"]  # 10 s gaps before the budget
         assert tel["loop"]["link_period_ms_p99"] == pytest.approx(20.0)
     finally:
