@@ -18,7 +18,9 @@ the fix record are built in the writer thread from the engine's own values), and
 thread does its work, which mostly holds the GIL (JSON, the mcap writer), while the loop is
 idle: the tap notes when each tick starts and ends (two clock reads a tick), and the writer
 starts an item only from ``WINDOW_OPEN_S`` after a tick ended to ``WINDOW_SHARE`` of the
-loop's period after it began, so the GIL is not taken from a tick in progress. A loop that
+loop's period after it began, so the GIL is not taken from a tick in progress; it wakes (for
+a batch, or to look again at a tick still running) no earlier than ``TICK_SHARE`` of the
+period after a tick began, when nearly any tick, a frame's too, is over. A loop that
 shows no such idle time (lockstep at full speed) is not waited for; nor is any loop for longer
 than ``MAX_DEFER_S`` at a time.
 
@@ -53,6 +55,7 @@ MAX_PENDING_FRAMES = 8
 MAX_PENDING = 200_000
 WINDOW_OPEN_S = 0.001   # the writer works from this long after a tick ended (the loop's own after-tick work) ...
 WINDOW_SHARE = 0.5      # ... to this share of the loop's period after the tick began
+TICK_SHARE = 0.25       # a tick is taken to last this share of the period before the writer looks again
 MAX_DEFER_S = 0.05      # and waits no longer than this for such a window
 _clock, _sleep = time.perf_counter, time.sleep  # the writer's pacing (tests inject a clock)
 _STOP = object()
@@ -289,7 +292,10 @@ class McapRecorder:
             else:  # a tick in progress (t1 ended the one begun at prev)
                 if prev + WINDOW_SHARE * period <= t1 + WINDOW_OPEN_S or now - t0 > period:
                     return  # no idle time before it, or it overran its period: not a paced loop now
-                wake = t0 + (t1 - prev) + WINDOW_OPEN_S  # as long as the last one
+                # looking again takes the GIL from the tick: once, when nearly any tick is over
+                wake = t0 + max(t1 - prev + WINDOW_OPEN_S, TICK_SHARE * period)
+                if wake <= now:
+                    wake = now + TICK_SHARE * period
             _sleep(min(max(wake - now, 0.0005), give_up - now))
 
     def _batch_wake(self, after: float) -> float:
@@ -300,7 +306,9 @@ class McapRecorder:
         period = t0 - prev
         if self.lossless or prev <= 0.0 or t1 < t0 or t0 + WINDOW_SHARE * period <= t1 + WINDOW_OPEN_S:
             return after
-        first = t1 + WINDOW_OPEN_S  # this period's window opens here; the k-th next one k periods on
+        # the window of this period, and of the k-th next one k periods on (opening late enough
+        # for a longer tick, a frame's, to be over)
+        first = t0 + max(t1 - t0 + WINDOW_OPEN_S, TICK_SHARE * period)
         return first + max(0, math.ceil((after - first) / period)) * period
 
     def _run(self) -> None:
