@@ -93,7 +93,24 @@ def surge_model_force(X: float, nu: np.ndarray, model) -> float:
     nu : ndarray, shape (6,)
         Body velocity at CO [u, v, w, p, q, r], m/s and rad/s.
     model : core.control.NominalModel
+
+    Notes
+    -----
+    Only the surge row is formed (the monitor runs every tick): with ``a = (M_s nu)[0:3]``
+    (M symmetrised, as :func:`core.fossen.coriolis_matrix` takes it), ``(C(nu) nu)[0:3] =
+    -S(a) nu2 = nu2 x a``, so ``(C nu)_1 = q a_3 - r a_2``; D is diagonal, ``(D nu)_1 =
+    (X_u + X_|u|u |u|) u``. :func:`surge_model_force_reference` is the same with the whole
+    matrices (tests/test_actuator_fault.py checks that they agree).
     """
+    M = model.M
+    a = 0.5 * (M[:3] + M[:, :3].T) @ nu
+    c1 = nu[4] * a[2] - nu[5] * a[1]
+    d1 = (model.Dl[0] + model.Dq[0] * abs(nu[0])) * nu[0]
+    return float(X - c1 - d1)
+
+
+def surge_model_force_reference(X: float, nu: np.ndarray, model) -> float:
+    """:func:`surge_model_force` from the whole C(nu) and D(nu) (the readable reference)."""
     return float(X - (model.C(nu) @ nu)[0] - (model.D(nu) @ nu)[0])
 
 

@@ -16,7 +16,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from core.actuator_monitor import SurgeResponseMonitor
+from core.actuator_monitor import SurgeResponseMonitor, surge_model_force, surge_model_force_reference
 from core.clock import run_lockstep
 from core.control import NominalModel, evasion_heading, terminal_speed
 from core.engine import Engine
@@ -276,3 +276,13 @@ def test_evasion_heading_turns_far_enough_that_full_sway_outruns_the_stuck_surge
         assert evasion_heading(force, model, -1) == -a
         u_f = terminal_speed(force, 12.0, 60.0)
         assert u_f * math.cos(a) - v_max * math.sin(a) < -0.1
+
+
+def test_surge_row_of_the_model_agrees_with_the_whole_coriolis_and_damping_matrices():
+    rng = np.random.default_rng(3)
+    model = NominalModel.from_params(None).perturbed(0.2, rng)
+    for _ in range(200):
+        nu = rng.normal(0.0, [0.5, 0.3, 0.2, 0.3, 0.3, 0.5])
+        X = float(rng.normal(0.0, 20.0))
+        assert surge_model_force(X, nu, model) == pytest.approx(
+            surge_model_force_reference(X, nu, model), rel=1e-12, abs=1e-12)
