@@ -39,15 +39,30 @@ def skew(a: np.ndarray) -> np.ndarray:
 
 
 def J1(phi: float, theta: float, psi: float) -> np.ndarray:
-    """Rotation body -> NED (or {I}) J1(eta2), paper eq. 2 (ZYX Euler), shape (3, 3)."""
+    """Rotation body -> NED (or {I}) J1(eta2), paper eq. 2 (ZYX Euler), shape (3, 3).
+
+    A control tick asks for the same attitude eight times or so (eq. 7, its rates, the
+    fusion's rates, the integral force): the last result is kept and handed out again for
+    the same angles. It is read-only, so no caller can change it for the next.
+    """
+    last = _J1_LAST[0]
+    if last[0] == phi and last[1] == theta and last[2] == psi:
+        return last[3]
     cf, sf = math.cos(phi), math.sin(phi)
     ct, st = math.cos(theta), math.sin(theta)
     cp, sp = math.cos(psi), math.sin(psi)
-    return np.array([
+    R = np.array([
         [cp * ct, cp * st * sf - sp * cf, cp * cf * st + sp * sf],
         [sp * ct, sf * st * sp + cp * cf, st * sp * cf - cp * sf],
         [-st, ct * sf, ct * cf],
     ])
+    R.flags.writeable = False
+    _J1_LAST[0] = (phi, theta, psi, R)   # one assignment: safe between threads
+    return R
+
+
+#: J1's last (phi, theta, psi, matrix); NaN angles never match, so nothing stale is served
+_J1_LAST: list = [(math.nan, math.nan, math.nan, None)]
 
 
 def J2(phi: float, theta: float) -> np.ndarray:
