@@ -429,7 +429,9 @@ async def test_record_key_starts_a_recording_the_mcap_reader_opens_and_stops_it(
         assert path.parent == core.record_dir.resolve() and path.suffix == ".mcap"
         assert f"recording to {path}" in main.message.plain
         # the core's telemetry names the file and its size; the links panel shows them
-        assert await _until(pilot, lambda: ((main.telemetry or {}).get("recorder") or {}).get("frames", 0) >= 2, 20)
+        # (the writer flushes its chunks within 0.5 s, so the size on disk follows the frames)
+        assert await _until(pilot, lambda: ((main.telemetry or {}).get("recorder") or {}).get("frames", 0) >= 2
+                            and main.telemetry["recorder"].get("bytes", 0) > 0, 20)
         rec = main.telemetry["recorder"]
         assert rec["path"] == str(path) and rec["bytes"] > 0 and rec["dropped"] == 0
         links = app.query_one(LinksPanel).text.plain

@@ -29,19 +29,29 @@ def _check(summary: dict, bounds: dict) -> None:
     assert summary["final_mode"] == "SERVOING"
 
 
-@pytest.mark.parametrize("seed", CALM_SEEDS)
-def test_paper_calm_meets_the_papers_steady_state_bounds(seed):
-    s = run_scenario(load_scenario("paper-calm"), seed, keep_series=False)["summary"]
-    _check(s, CALM)
+def _summary(task: tuple[str, int]) -> dict:
+    name, seed = task
+    return run_scenario(load_scenario(name), seed, keep_series=False)["summary"]
 
 
-def _waves_summary(seed: int) -> dict:
-    return run_scenario(load_scenario("paper-waves"), seed, keep_series=False)["summary"]
+def _runs(name: str, seeds: tuple[int, ...]) -> dict[int, dict]:
+    """The seeds' run summaries, two at a time (the suite runs on 2 cores)."""
+    return dict(zip(seeds, run_tasks(_summary, [(name, s) for s in seeds], jobs=2)))
+
+
+@pytest.fixture(scope="module")
+def calm_runs() -> dict[int, dict]:
+    return _runs("paper-calm", CALM_SEEDS)
 
 
 @pytest.fixture(scope="module")
 def waves_runs() -> dict[int, dict]:
-    return dict(zip(WAVES_SEEDS, run_tasks(_waves_summary, list(WAVES_SEEDS), jobs=2)))
+    return _runs("paper-waves", WAVES_SEEDS)
+
+
+@pytest.mark.parametrize("seed", CALM_SEEDS)
+def test_paper_calm_meets_the_papers_steady_state_bounds(calm_runs, seed):
+    _check(calm_runs[seed], CALM)
 
 
 @pytest.mark.parametrize("seed", WAVES_SEEDS)
