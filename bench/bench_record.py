@@ -40,6 +40,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from core.engine import Engine  # noqa: E402
 from core.messages import SonarFrame  # noqa: E402
 from core.recording.replay import load_inputs, replay  # noqa: E402
+
+#: replays of the last recording timed for the replay speed
+REPLAYS = 9
 from core.recording.writer import McapRecorder  # noqa: E402
 from sim.scenario import build, load_scenario  # noqa: E402
 
@@ -169,10 +172,11 @@ def main() -> int:
     inp = load_inputs(path)
     t_load = time.perf_counter() - t0
     speeds = []
-    for _ in range(3):
+    for _ in range(REPLAYS):  # one replay of a 20 s run takes ~0.2 s: median of several
         rep = replay(inp)
         speeds.append(rep["x_real_time"])
-    print(f"replay: read {t_load:.2f} s, engine {statistics.median(speeds):.0f}x real time (median of 3; "
+    print(f"replay: read {t_load:.2f} s, engine {statistics.median(speeds):.0f}x real time (median of "
+          f"{REPLAYS}, {min(speeds):.0f}-{max(speeds):.0f}x; "
           f"with the read {rep['recorded_s'] / (t_load + rep['replay_wall_s']):.0f}x), exact {rep['exact']}")
     return 0
 
