@@ -161,7 +161,7 @@ class RecordingPlayer:
         png: bytes | None = None
         poll_t = -math.inf
         start_cfg: dict | None = None
-        for m in _messages(self.path, rec):
+        for m in iter_recording(self.path, rec):
             t = m.log_time * _NS
             topic, d = m.topic, m.data
             if topic == S.POLL_TOPIC:
@@ -486,27 +486,6 @@ class RecordingPlayer:
 
 #: what a command in replay mode gets
 READ_ONLY = "replay: read-only (a recording plays back; no command is sent)"
-
-
-#: how every MCAP file starts
-MCAP_MAGIC = b"\x89MCAP0\r\n"
-
-
-def _messages(path: str, rec: Any):
-    """:func:`iter_recording`, with an MCAP file that ends before its first complete record
-    named as cut short rather than as not MCAP."""
-    try:
-        yield from iter_recording(path, rec)
-    except RecordingReadError as exc:
-        try:
-            with open(path, "rb") as fh:
-                head = fh.read(len(MCAP_MAGIC))
-        except OSError:
-            head = b""
-        if head == MCAP_MAGIC and "not an MCAP recording" in str(exc):
-            raise RecordingReadError(f"{path}: an MCAP file cut short before its first complete chunk: "
-                                     f"nothing to replay ({str(exc).split('(', 1)[-1].rstrip(')')})") from None
-        raise
 
 
 def _fix_dict(fix: dict | None) -> dict | None:

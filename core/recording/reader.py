@@ -16,7 +16,12 @@ from typing import Iterator
 
 
 class RecordingReadError(ValueError):
-    """A file that is not an MCAP recording at all (named)."""
+    """A file that is not an MCAP recording at all, or one cut short before its first
+    complete record (named)."""
+
+
+#: the first bytes of every MCAP file
+MCAP_MAGIC = b"\x89MCAP0\r\n"
 
 
 @dataclass(frozen=True, slots=True)
@@ -75,7 +80,12 @@ def iter_recording(path: str | Path, rec: Recording | None = None) -> Iterator[M
                     rec.finished = True
         except (McapError, EOFError, struct.error, ValueError, RuntimeError) as exc:
             if n == 0 and not channels:
-                raise RecordingReadError(f"{path}: not an MCAP recording ({type(exc).__name__}: {exc})") from None
+                why = f"{type(exc).__name__}: {exc}"
+                fh.seek(0)
+                if fh.read(len(MCAP_MAGIC)) == MCAP_MAGIC:  # begun, then cut (a killed core)
+                    raise RecordingReadError(f"{path}: an MCAP file cut short before its first complete "
+                                             f"chunk: nothing to replay ({why})") from None
+                raise RecordingReadError(f"{path}: not an MCAP recording ({why})") from None
             rec.cut = f"the file ends early ({type(exc).__name__}): read up to its last complete chunk, {n} messages"
 
 
