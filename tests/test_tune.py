@@ -309,7 +309,10 @@ def test_an_interrupted_study_resumes_from_its_stored_trials(tmp_path):
     for t in running:                                       # a trial cut short runs again with its gains
         assert after.trials[t.number].state == optuna.trial.TrialState.FAIL
         again = [u for u in _complete(after) if u.user_attrs.get("requeued_from") == t.number]
-        assert len(again) == 1 and again[0].params == t.params
+        if t.params:
+            assert len(again) == 1 and again[0].params == t.params
+        else:  # killed before its gains were drawn (CI hit this once): nothing to run again
+            assert again == []
     # resuming with other settings is refused, naming what differs
     other = _tune(*[a if a != "kx=0.3:1.5" else "kx=0.3:1.2" for a in args], "--trials", str(n + 1), cwd=tmp_path)
     assert other.returncode == 2 and "made with other settings (params differ)" in other.stderr
@@ -324,3 +327,19 @@ def test_sqlite_storage_resumes_too(tmp_path, capsys):
     assert "(new)" in err and "(resumed: 2 complete trials stored); 1 trial(s) x 1 runs to go" in err
     study = optuna.load_study(study_name="sonarservo-tune", storage=f"sqlite:///{tmp_path / 'study.db'}")
     assert len(_complete(study)) == 3 and _complete(study)[0].params == {"kv": 10.0}
+
+
+def test_a_trial_killed_before_its_gains_were_drawn_is_failed_and_not_queued_again():
+    from sim.experiments.tune.search import recover_interrupted
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    study = optuna.create_study()
+    bare = study.ask()                                         # killed before suggest: no gains
+    drawn = study.ask()
+    drawn.suggest_float("kx", 0.3, 1.5)
+    recover_interrupted(study)
+    states = {t.number: t.state for t in study.get_trials(deepcopy=False)}
+    assert states[bare.number] == states[drawn.number] == optuna.trial.TrialState.FAIL
+    waiting = study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.WAITING,))
+    # (a queued trial holds its gains as the fixed params it will be asked with)
+    assert [(t.system_attrs["fixed_params"], t.user_attrs["requeued_from"]) for t in waiting] == [
+        (drawn.params, drawn.number)]

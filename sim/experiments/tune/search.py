@@ -205,13 +205,17 @@ def count_complete(study: optuna.Study) -> int:
 
 
 def recover_interrupted(study: optuna.Study) -> list[int]:
-    """Trials left RUNNING (an interrupted session): marked FAIL, their gains queued again.
+    """Trials left RUNNING (an interrupted session): marked FAIL, their gains queued again
+    (a trial killed before its gains were drawn has none: it is only marked FAIL, and the
+    sampler draws the next trial as usual).
 
     Returns the numbers of the trials recovered.
     """
     stale = study.get_trials(deepcopy=False, states=(TrialState.RUNNING,))
     for t in stale:
         study.tell(t.number, state=TrialState.FAIL)
+        if not t.params:
+            continue
         keep = {k: t.user_attrs[k] for k in ("role",) if k in t.user_attrs}
         study.enqueue_trial(dict(t.params), user_attrs={**keep, "requeued_from": t.number})
     return [t.number for t in stale]
