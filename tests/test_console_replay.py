@@ -5,11 +5,13 @@ from __future__ import annotations
 
 import asyncio
 import functools
+import io
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+from rich.console import Console
 
 from helpers import FakeClock
 from test_recording_player import KX_AT_S, write_recording
@@ -172,7 +174,8 @@ async def test_setpoint_gain_arm_record_and_stop_keys_are_refused_read_only_and_
                                                          "record", "step", "stop"]
         assert screen.refused[0]["key"] == "kx"
         assert app.focused is None  # e did not open the entry box
-        assert app.commands.get(timeout_s=0) is None and app._command_worker is None  # nothing queued
+        assert app.commands.get(timeout_s=0) is None  # nothing queued
+        assert not [w for w in app.workers if w.group == "commands"]  # and no command worker started
         assert screen.telemetry["gains"]["kx"] == 0.7
 
 
@@ -186,7 +189,9 @@ async def test_help_and_palette_list_the_replay_keys(recording):
         await pilot.press("question_mark")
         await pilot.pause()
         assert isinstance(app.screen, HelpScreen)
-        ids = [row for row in app.screen.table.columns[2]._cells]
+        shown = Console(width=160, record=True, file=io.StringIO())
+        shown.print(app.screen.table)  # the help table as rich renders it, every row
+        ids = {line.split()[-1] for line in shown.export_text().splitlines() if line.strip()}
         for want in ("replay_pause", "replay_step_next", "replay_step_prev", "replay_slower",
                      "replay_faster", "replay_back", "replay_forward", "replay_goto"):
             assert want in ids
