@@ -271,13 +271,16 @@ def test_range_fired_as_percent_cuts_the_served_image():
 
 
 def test_oculus_python_reads_the_served_v2_ping():
-    """oculus-python (bps_oculus) requires opencv-python, which would replace the project's
-    opencv-python-headless in the same cv2 folder, so it is no test extra: installed by hand with
-    ``pip install --no-deps oculus-python`` (its ping parser needs only numpy and cv2) it runs.
+    """oculus-python (bps_oculus), an independent Oculus client, parses a ping the simulated head
+    serves. ``./dev setup`` installs it with ``pip install --no-deps oculus-python==0.0.2a1``: it
+    declares opencv-python, which would overwrite the cv2 folder of the project's
+    opencv-python-headless, and netCDF4/xarray/dask/rosbags for its file tools, while the ping
+    parser used here (bps_oculus.core) needs only numpy and cv2. So it is no test extra.
     Its 0.0.2a1 cannot build a v1 result (OculusSimpleFireMessage lacks ``pack``): the head is
     fired with a v2 SimpleFire and answers in v2, as a real head does."""
-    core = pytest.importorskip("bps_oculus.core", reason="oculus-python is not installed (it needs opencv-python, "
-                               "which clashes with opencv-python-headless: pip install --no-deps oculus-python)")
+    core = pytest.importorskip("bps_oculus.core", reason="oculus-python is not installed: ./dev setup installs it "
+                               "with pip install --no-deps oculus-python==0.0.2a1 (its declared opencv-python "
+                               "clashes with opencv-python-headless)")
     from sim.virtual.oculus import OculusServer
     head = OculusServer()
     c = socket.create_connection(("127.0.0.1", head.port))
