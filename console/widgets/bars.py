@@ -3,9 +3,8 @@ from __future__ import annotations
 
 from rich.cells import cell_len
 from rich.text import Text
-from textual.reactive import reactive
 
-from console.widgets.panels import TextPanel
+from console.widgets.panels import TelemetryPanel
 
 AXES = (("X", "N"), ("Y", "N"), ("Z", "N"), ("N", "N\u00b7m"))
 EIGHTHS = " \u258f\u258e\u258d\u258c\u258b\u258a\u2589\u2588"
@@ -24,13 +23,9 @@ def bar(frac: float, half: int) -> tuple[str, str]:
     return (" " * (half - cells) + "\u2588" * cells), " " * half
 
 
-class ThrustBars(TextPanel):
+class ThrustBars(TelemetryPanel):
     """tau against tau_max for each actuated DOF; saturated axes drawn red with 'SAT'."""
 
-    telemetry: reactive[dict | None] = reactive(None, repaint=False)
-
-    def watch_telemetry(self) -> None:
-        self.update_text()
 
     def make_text(self) -> Text:
         tel = self.telemetry

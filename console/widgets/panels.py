@@ -93,7 +93,17 @@ ACT_MODES = {"WALL END": "bold orange1", "TOO NEAR": "bold dark_orange3",
              "LOST WALL": "bold dark_orange", "FAILSAFE": "bold red"}
 
 
-class ModeBar(TextPanel):
+class TelemetryPanel(TextPanel):
+    """A :class:`TextPanel` drawn from the core's latest telemetry (``telemetry``, bound to the
+    main screen's): every new telemetry message rebuilds the text."""
+
+    telemetry: reactive[dict | None] = reactive(None, repaint=False)
+
+    def watch_telemetry(self) -> None:
+        self.update_text()
+
+
+class ModeBar(TelemetryPanel):
     """Top line: mode and reason, armed state, core time, fix age and counts, core link.
 
     The modes an operator must act on (WALL END, TOO NEAR, LOST WALL, FAILSAFE) stand out:
@@ -105,7 +115,6 @@ class ModeBar(TextPanel):
     does not fit is cut with an ellipsis.
     """
 
-    telemetry: reactive[dict | None] = reactive(None, repaint=False)
     #: "connecting", "ok" or "lost"
     core_state: reactive[str] = reactive("connecting", repaint=False)
 
@@ -115,9 +124,6 @@ class ModeBar(TextPanel):
     def __init__(self, address: str = "", **kw):
         super().__init__(**kw)
         self.set_reactive(ModeBar.address, address)
-
-    def watch_telemetry(self) -> None:
-        self.update_text()
 
     def watch_core_state(self) -> None:
         self.update_text()
@@ -201,7 +207,7 @@ def nis_text(v) -> str:
     return fmt(v, ".2f" if v is None or abs(v) < 100 else ".0f")
 
 
-class EstimatePanel(TextPanel):
+class EstimatePanel(TelemetryPanel):
     """The fused estimate (x, psi, z, ydot, u, v, w, r, phi, theta) against setpoint and truth,
     its uncertainty and the estimator's consistency.
 
@@ -214,10 +220,6 @@ class EstimatePanel(TextPanel):
     shorter lines and the uncertainty and consistency two more, so that no line wraps.
     """
 
-    telemetry: reactive[dict | None] = reactive(None, repaint=False)
-
-    def watch_telemetry(self) -> None:
-        self.update_text()
 
     def make_text(self) -> Text:
         tel = self.telemetry
@@ -289,7 +291,7 @@ PARAMS = (Param("x_d", "setpoint", "m", 0.1), Param("psi_d_deg", "setpoint", "de
           Param("ki_y", "gains", "N/m", 0.1), Param("ki_z", "gains", "N/(m s)", 0.1))
 
 
-class TuningTable(TextPanel):
+class TuningTable(TelemetryPanel):
     """Setpoints and gains as the core applies them (from telemetry), the selection and steps.
 
     One row per setpoint and gain, except the three integral gains (``ki_x ki_y ki_z``), which
@@ -298,7 +300,6 @@ class TuningTable(TextPanel):
     column; the units stay whole.
     """
 
-    telemetry: reactive[dict | None] = reactive(None, repaint=False)
     #: index into PARAMS of the selected row
     selected: reactive[int] = reactive(0, repaint=False)
     #: the step of each parameter (key -> increment)
@@ -313,9 +314,6 @@ class TuningTable(TextPanel):
         """Display row (0 = the header) of ``PARAMS[index]``."""
         first_shared = len(PARAMS) - len(cls.SHARED)
         return 1 + min(index, first_shared)
-
-    def watch_telemetry(self) -> None:
-        self.update_text()
 
     def watch_selected(self) -> None:
         self.update_text()
@@ -369,7 +367,7 @@ class TuningTable(TextPanel):
         return t
 
 
-class LinksPanel(TextPanel):
+class LinksPanel(TelemetryPanel):
     """Device links (rate, age, decode errors, stale/down) and the core's loop timing.
 
     Below the link table, three timing lines with the same columns (mean, p99, max in ms):
@@ -380,10 +378,6 @@ class LinksPanel(TextPanel):
     disk and the items dropped.
     """
 
-    telemetry: reactive[dict | None] = reactive(None, repaint=False)
-
-    def watch_telemetry(self) -> None:
-        self.update_text()
 
     def make_text(self) -> Text:
         tel = self.telemetry

@@ -11,9 +11,8 @@ from __future__ import annotations
 
 from rich.cells import cell_len
 from rich.text import Text
-from textual.reactive import reactive
 
-from console.widgets.panels import TextPanel, fmt
+from console.widgets.panels import TelemetryPanel, fmt
 
 LABEL_W = 15
 COL_W = 12
@@ -42,13 +41,9 @@ def step_line(step: dict | None) -> str:
             f"  settled {fmt(r.get('settling_s'), '.2f')} s")
 
 
-class SegmentsPanel(TextPanel):
+class SegmentsPanel(TelemetryPanel):
     """Segments as columns (module docstring); from telemetry ``tuning``."""
 
-    telemetry: reactive[dict | None] = reactive(None, repaint=False)
-
-    def watch_telemetry(self) -> None:
-        self.update_text()
 
     def make_text(self) -> Text:
         tun = (self.telemetry or {}).get("tuning") or {}
