@@ -8,8 +8,9 @@ import numpy as np
 import pytest
 
 from core.protocols import DecodeError
+from core.protocols.pd0 import BAD_VELOCITY
 from core.protocols.pd6 import (
-    BAD, Pd6Stream, build_ensemble, decode_pd6, decode_pd6_line, encode_pd6, iter_pd6, to_dvl_sample,
+    Pd6Stream, build_ensemble, decode_pd6, decode_pd6_line, encode_pd6, iter_pd6, to_dvl_sample,
 )
 
 # docs/PROTOCOLS.md §1.7 (extract of the Pathfinder Guide's PD13 example, p.222)
@@ -37,7 +38,7 @@ def test_pathfinder_example_decodes_to_stated_values():
 
 def test_zero_padding_and_bad_status():
     tag, rec = decode_pd6_line(":BS,+00021,-00013,-32768,V")
-    assert tag == "BS" and rec.components_mm_s == (21, -13, BAD) and not rec.valid
+    assert tag == "BS" and rec.components_mm_s == (21, -13, BAD_VELOCITY) and not rec.valid
     assert math.isnan(rec.velocity[2])
     e = decode_pd6(b":BS,+00021,-00013,+00005,V\r\n:BD,0,0,0,0,9.9\r\n")
     assert not to_dvl_sample(e, 0.0).valid
@@ -93,5 +94,5 @@ def test_build_encode_decode_round_trip_with_mounting_and_lost_bottom():
     assert np.linalg.norm(back.be.velocity) == pytest.approx(math.sqrt(0.42**2 + 0.11**2 + 0.03**2), abs=2e-3)
     assert back.ts.time == t
     lost = decode_pd6(encode_pd6(build_ensemble(time=t, u=0, v=0, w=0, altitude=2.0, valid=False)))
-    assert lost.bs.status == "V" and lost.bs.components_mm_s == (BAD,) * 3
+    assert lost.bs.status == "V" and lost.bs.components_mm_s == (BAD_VELOCITY,) * 3
     assert not to_dvl_sample(lost, 0.0).valid

@@ -37,7 +37,25 @@ ID_PERCENT_GOOD = 0x0400
 ID_STATUS = 0x0500
 ID_BOTTOM = 0x0600
 
+#: Teledyne's "bad" mark for a velocity component, in PD0 and PD6 alike
 BAD_VELOCITY = -32768
+
+
+def velocity_m_s(components_mm_s) -> np.ndarray:
+    """Velocity components as sent, mm/s (-32768 bad), as m/s with NaN where bad.
+
+    Parameters
+    ----------
+    components_mm_s : sequence of int, shape (n,)
+
+    Returns
+    -------
+    ndarray, shape (n,), m/s
+    """
+    v = np.array(components_mm_s, dtype=np.float64)
+    v[v == BAD_VELOCITY] = np.nan
+    return v / 1000.0
+
 #: Coordinate frame named by EX bits 4-3.
 FRAMES = ("beam", "instrument", "ship", "earth")
 _FREQ_KHZ = {0: 75, 1: 150, 2: 300, 3: 600, 4: 1200, 5: 2400}
@@ -295,9 +313,7 @@ class Pd0BottomTrack:
     @property
     def velocity(self) -> np.ndarray:
         """Velocity, m/s, shape (4,), NaN where the wire says -32768 (bad)."""
-        v = np.array(self.velocity_mm_s, dtype=np.float64)
-        v[v == BAD_VELOCITY] = np.nan
-        return v / 1000.0
+        return velocity_m_s(self.velocity_mm_s)
 
     @property
     def range_m(self) -> np.ndarray:

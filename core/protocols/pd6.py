@@ -24,9 +24,9 @@ import numpy as np
 from core.fossen import J1
 from core.messages import DvlSample
 from core.protocols import DecodeError
+from core.protocols.pd0 import BAD_VELOCITY, velocity_m_s
 from core.protocols.stream import ByteStream
 
-BAD = -32768
 VELOCITY_TAGS = ("WI", "BI", "WS", "BS", "WE", "BE")
 DISTANCE_TAGS = ("WD", "BD")
 END_TAGS = ("BD", "HM")
@@ -90,14 +90,12 @@ class Pd6Velocity:
     @property
     def velocity(self) -> np.ndarray:
         """m/s, NaN where bad."""
-        v = np.array(self.components_mm_s, dtype=np.float64)
-        v[v == BAD] = np.nan
-        return v / 1000.0
+        return velocity_m_s(self.components_mm_s)
 
     @property
     def valid(self) -> bool:
         """Status A and the first three components present."""
-        return self.status == "A" and BAD not in self.components_mm_s[:3]
+        return self.status == "A" and BAD_VELOCITY not in self.components_mm_s[:3]
 
 
 @dataclass(frozen=True, slots=True)
@@ -307,7 +305,7 @@ def to_dvl_sample(ens: Pd6Ensemble, t: float, mounting_deg: float = 0.0) -> DvlS
     above, ``v_body = Rz(mounting) v_dvl``). Invalid (NaN) when ``:BS`` is missing, status
     V or a component is -32768. ``altitude`` from the ``:BD`` range, m."""
     nan = float("nan")
-    alt = ens.bd.range if ens.bd is not None and ens.bd.range > 0 and ens.bd.range != BAD else nan
+    alt = ens.bd.range if ens.bd is not None and ens.bd.range > 0 and ens.bd.range != BAD_VELOCITY else nan
     if ens.bs is None or not ens.bs.valid:
         return DvlSample(t, nan, nan, nan, valid=False, altitude=alt)
     tr, lo, no = ens.bs.velocity[:3]
@@ -319,7 +317,7 @@ def to_dvl_sample(ens: Pd6Ensemble, t: float, mounting_deg: float = 0.0) -> DvlS
 
 # --------------------------------------------------------------------------- encoding
 def _v(x: int) -> str:
-    return f"{int(x):+6d}" if x != BAD else "-32768"
+    return f"{int(x):+6d}" if x != BAD_VELOCITY else "-32768"
 
 
 def encode_pd6(ens: Pd6Ensemble) -> bytes:
@@ -366,7 +364,7 @@ def build_ensemble(*, time: datetime, u: float, v: float, w: float, altitude: fl
     m = math.radians(mounting_deg)
     c, s = math.cos(m), math.sin(m)
     u_d, v_d = c * u + s * v, -s * u + c * v  # Rz(m)^T (u, v)
-    bad3, bad4 = Pd6Velocity((BAD,) * 3, "V"), Pd6Velocity((BAD,) * 4, "V")
+    bad3, bad4 = Pd6Velocity((BAD_VELOCITY,) * 3, "V"), Pd6Velocity((BAD_VELOCITY,) * 4, "V")
     if valid:
         ship = Pd6Velocity((_mm(v_d), _mm(u_d), _mm(-w)), "A")
         inst = Pd6Velocity((_mm(v_d), _mm(u_d), _mm(-w), 0), "A")
