@@ -1,10 +1,13 @@
 """PD0 decoder, stream and encoder against the real recordings in tests/data/dvl/."""
 from __future__ import annotations
 
+import json
 import math
 import re
 import struct
+import subprocess
 from datetime import datetime
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -281,37 +284,71 @@ def test_three_beam_solution_is_valid_with_altitude_from_three_ranges(data_dir):
 
 
 # ------------------------------------------------------------------ what dolfyn reads
-def _dolfyn():
-    """dolfyn 1.3.0, the newest on PyPI, installs but does not import with numpy 2 / scipy 1.14
-    (it names np.RankWarning, np.NaN and scipy.integrate.cumtrapz, all removed), so it is no test
-    extra; with those names given back by hand it still fails on these files (a day out of range
-    in adcp_auv_51's clock, an IndexError on NE051400 and ND161646). Where it imports, this runs."""
-    try:
-        import dolfyn
-    except (ImportError, AttributeError) as e:
-        pytest.skip(f"dolfyn does not import with numpy {np.__version__} ({type(e).__name__}: {e})")
-    return dolfyn
+#: the side venv ``./dev setup`` makes for dolfyn (numpy<2, scipy<1.14, dolfyn 1.0.2): dolfyn (1.0.2
+#: as 1.3.0) does not import with this venv's numpy 2 / scipy >= 1.14 (np.RankWarning, np.NaN,
+#: scipy.integrate.cumtrapz), so it is no test extra; tests/dolfyn_reference.py reads the files
+#: there and hands the values over as JSON
+_DOLFYN_PY = Path(__file__).resolve().parents[1] / ".venv-dolfyn" / "bin" / "python"
+#: the files dolfyn 1.0.2 reads. It reads 0 ensembles from adcp_auv_51.pd0 and raises "End of
+#: file" on the one-ensemble ND072022.PD0; 1.3.0, the newest, reads none of the PD0 files here
+#: (a day out of range in adcp_auv_51's clock, an IndexError on NE051400 and ND161646, "No header"
+#: on ND072022), so it is not the one installed.
+_DOLFYN_FILES = ("NE051400.PD0", "ND161646.PD0", "vmdas02_os.ENR")
 
 
-@pytest.mark.parametrize("name", ["adcp_auv_51.pd0", "NE051400.PD0", "ND072022.PD0"])
-def test_attitude_std_adc_and_cell_ranges_match_dolfyn_on_every_ensemble(data_dir, name):
-    import warnings
-    dolfyn = _dolfyn()
-    from core.protocols.pd0 import Pd0Stream
-    path = data_dir / "dvl" / name
-    ours = [e for e in Pd0Stream().feed(path.read_bytes()) if e.variable is not None]
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        ds = dolfyn.read(str(path))
-    n = ds.sizes["time"]
-    assert len(ours) == n
-    np.testing.assert_array_equal([e.variable.heading_std_deg for e in ours], ds["heading_std"].values)
-    np.testing.assert_allclose([np.degrees(e.variable.pitch_std) for e in ours], ds["pitch_std"].values, atol=1e-5)
-    np.testing.assert_allclose([np.degrees(e.variable.roll_std) for e in ours], ds["roll_std"].values, atol=1e-5)
-    adc = np.array([e.variable.adc for e in ours]).T  # (8, n) like dolfyn's
-    np.testing.assert_array_equal(adc.astype(np.int8), ds["adc"].values.astype(np.int8))  # it reads them as int8
-    np.testing.assert_allclose(ours[0].fixed.cell_ranges, ds["range"].values, atol=1e-6)
+@pytest.fixture(scope="module")
+def dolfyn_read(data_dir):
+    """What dolfyn reads from each of ``_DOLFYN_FILES`` (tests/dolfyn_reference.py's JSON)."""
+    if not _DOLFYN_PY.exists():
+        pytest.skip(f"no .venv-dolfyn (./dev setup makes it): dolfyn does not import with numpy "
+                    f"{np.__version__} (np.RankWarning) nor scipy >= 1.14 (scipy.integrate.cumtrapz)")
+    script = Path(__file__).resolve().parent / "dolfyn_reference.py"
+    out = subprocess.run([str(_DOLFYN_PY), str(script), *(str(data_dir / "dvl" / f) for f in _DOLFYN_FILES)],
+                         capture_output=True, text=True, timeout=180, check=True)
+    ref = json.loads(out.stdout)
+    assert ref["dolfyn"] == "1.0.2"
+    return ref["files"]
+
+
+@pytest.mark.parametrize("name", _DOLFYN_FILES)
+def test_every_ensemble_dolfyn_reads_matches_ours_field_for_field(data_dir, dolfyn_read, name):
+    d = {k: (np.array(v, dtype=float) if isinstance(v, list) else v) for k, v in dolfyn_read[name].items()}
+    assert "error" not in d
+    ours = [e for e in Pd0Stream().feed((data_dir / "dvl" / name).read_bytes()) if e.variable is not None]
+    n = d["n_ensembles"]
+    # dolfyn 1.0.2 drops a file's last ensemble ("Encountered end of file. Cleaning up data."):
+    # every one it keeps is ours, in order
+    assert n == len(ours) - 1 and n > 30
+    ours = ours[:n]
+    v = [e.variable for e in ours]
+    np.testing.assert_array_equal([x.ensemble_number for x in v], d["number"])
+    np.testing.assert_array_equal([x.heading_std_deg for x in v], d["heading_std"])
+    np.testing.assert_allclose([np.degrees(x.pitch_std) for x in v], d["pitch_std"], atol=1e-5)  # dolfyn: float32
+    np.testing.assert_allclose([np.degrees(x.roll_std) for x in v], d["roll_std"], atol=1e-5)
+    for ours_field, scale, theirs in (("heading_cdeg", 0.01, "heading"), ("pitch_cdeg", 0.01, "pitch"),
+                                      ("roll_cdeg", 0.01, "roll"), ("temperature_cdegc", 0.01, "temp"),
+                                      ("speed_of_sound_m_s", 1.0, "c_sound"), ("depth_dm", 0.1, "depth"),
+                                      ("salinity_ppt", 1.0, "salinity")):
+        np.testing.assert_allclose([getattr(x, ours_field) * scale for x in v], d[theirs], atol=2e-5,
+                                   err_msg=theirs)
+    np.testing.assert_allclose(ours[0].fixed.cell_ranges, d["range"], atol=1e-6)
     assert ours[0].fixed.cell_ranges.shape == (ours[0].fixed.n_cells,)
+    # the profile, (beam, cell, ensemble) like dolfyn's; a bad velocity is NaN there
+    vel = np.stack([e.velocity for e in ours], axis=-1).transpose(1, 0, 2)
+    bad = vel == BAD_VELOCITY
+    assert bad.any() and (~bad).any()
+    np.testing.assert_array_equal(np.isnan(d["vel"]), bad)
+    np.testing.assert_allclose(vel[~bad] / 1000.0, d["vel"][~bad], atol=1e-6)
+    for ours_field, theirs in (("echo", "amp"), ("correlation", "corr"), ("percent_good", "prcnt_gd")):
+        np.testing.assert_array_equal(np.stack([getattr(e, ours_field) for e in ours], axis=-1).transpose(1, 0, 2),
+                                      d[theirs], err_msg=theirs)
+    # bottom track, (beam, ensemble); dolfyn 1.0.2 keeps a bad velocity as -32.768 m/s
+    bt = [e.bottom for e in ours]
+    np.testing.assert_allclose(np.array([b.range_cm for b in bt]).T / 100.0, d["dist_bt"], atol=1e-5)
+    np.testing.assert_allclose(np.array([b.velocity_mm_s for b in bt]).T / 1000.0, d["vel_bt"], atol=1e-6)
+    for ours_field, theirs in (("correlation", "corr_bt"), ("eval_amplitude", "amp_bt"),
+                               ("percent_good", "prcnt_gd_bt")):
+        np.testing.assert_array_equal(np.array([getattr(b, ours_field) for b in bt]).T, d[theirs], err_msg=theirs)
 
 
 def test_std_and_adc_round_trip_through_the_encoder(data_dir):
