@@ -96,6 +96,9 @@ def count_received(gcs, veh, clock, seconds: float, step: float = 0.05) -> dict[
 
 def test_default_message_set_at_ardusubs_rates_then_stream_requests_honoured(gcs_vehicle):
     gcs, veh, clock = gcs_vehicle
+    # the set issue 14 found missing, besides HEARTBEAT, ATTITUDE and the depth
+    assert {"SYS_STATUS", "VFR_HUD", "GLOBAL_POSITION_INT", "SCALED_PRESSURE", "SYSTEM_TIME", "BATTERY_STATUS",
+            "RC_CHANNELS", "SERVO_OUTPUT_RAW", "HEARTBEAT", "ATTITUDE", "SCALED_PRESSURE2"} <= set(DEFAULT_RATES_HZ)
     got = count_received(gcs, veh, clock, 10.0)
     for name, hz in DEFAULT_RATES_HZ.items():  # 10 s on the vehicle's clock
         assert abs(got.get(name, 0) - 10 * hz) <= 1.5, (name, got.get(name, 0))
