@@ -8,9 +8,13 @@ SEARCHING  armed, no credible wall yet (no accepted fix since arming): *station 
            held at zero (or ``search_yaw_rate_deg_s`` if set).
 SERVOING   armed with a credible wall: eqs. 7 and 8 on the fused estimate.
 WALL END   the visible wall ends within ``wall_end_lookahead_m`` (1.5 m) in the direction of
-           travel (the fix sees past that end): eqs. 7-8 with ``ydot_d`` = 0, holding x_d,
+           travel (the fix sees past that end, in 3 fixes in a row), or a wall across the
+           way is within it and is not turned: eqs. 7-8 with ``ydot_d`` = 0, holding x_d,
            psi_d, z_d there (``wall_end_action`` "hold"); "reverse" changes the sign of the
            operator's ``ydot_d`` and goes on; "turn" turns a corner there if there is one.
+           Left (SERVOING) after 3 fixes in a row with neither the end within the look-ahead
+           + 0.5 m nor a wall across the way within ``max(x_d, look-ahead)`` + 0.5 m, or
+           at once when no along-wall motion is wanted (``ydot_d`` 0).
 CORNER     an inner corner ahead (a second line at 60-120 deg on the side of travel) whose
            wall is within ``max(x_d, wall_end_lookahead_m)``: the estimate is re-referenced
            to the new wall and eqs. 7-8 turn the vehicle onto it (``corner_action`` "turn";
@@ -563,7 +567,9 @@ class Engine:
         not see past it) and an inner corner ahead: a second line at 60-120 deg closing an
         inner corner on the side of travel, at the wall's visible extent (within
         ``CORNER_END_TOL_M``), its own returns starting at the corner (within
-        ``CORNER_GAP_M``), and no nearer than the standoff."""
+        ``CORNER_GAP_M``), and no nearer than the standoff. Either one near (the end within
+        the look-ahead + ``WALL_END_HYSTERESIS_M``, a wall across the way within
+        ``max(x_d, look-ahead)`` + that) restarts the count of clear fixes that ends WALL END."""
         side = self._travel()
         prev_end = self._end_ahead
         self._end_ahead, self._corner, self._candidate = None, None, None
@@ -593,6 +599,11 @@ class Engine:
                     self._candidate = ln        # a wall across the way
                 if self._corner is None and ln.x >= self.config.min_standoff_m:
                     self._corner = ln           # ... that can be turned
+        # a wall across the way near its hold point keeps WALL END as a near end does: one
+        # frame that misses the second line does not end the hold
+        held_at = max(self.follower.setpoint.x_d, self.config.wall_end_lookahead_m)
+        if self._candidate is not None and self._candidate.x <= held_at + WALL_END_HYSTERESIS_M:
+            self._end_clear = 0
 
     def _corner_to_turn(self) -> WallLine | None:
         """The inner corner to turn now: its wall within max(x_d, lookahead), turning wanted
