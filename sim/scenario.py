@@ -130,7 +130,7 @@ reflection = 0.9
 """
 
 # The issue's case, on purpose: one 30 m wall, x_d 3.0 then 2.5 m, ydot_d 0.05 m/s, light waves
-# and a 0.03 m/s current; the vehicle reaches the wall's end at about 418 s (WALL END).
+# and a 0.03 m/s current; WALL END at about 320 s (seeds 1-3: 319.7-322.2 s), the end 1.44-1.47 m ahead.
 WALL_END = PAPER_CALM.replace("# Paper section III-A: no disturbances.",
                               "# The wall ends: x_d 3.0 then 2.5 m, 0.05 m/s along a 30 m wall, light waves, current.") \
     .replace("duration_s = 120.0", "duration_s = 560.0").replace("x_d = 2.5", "x_d = 3.0") \
