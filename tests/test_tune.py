@@ -343,3 +343,30 @@ def test_a_trial_killed_before_its_gains_were_drawn_is_failed_and_not_queued_aga
     # (a queued trial holds its gains as the fixed params it will be asked with)
     assert [(t.system_attrs["fixed_params"], t.user_attrs["requeued_from"]) for t in waiting] == [
         (drawn.params, drawn.number)]
+
+
+def test_a_session_killed_holding_the_journals_lock_is_resumed_once_the_lock_is_broken(tmp_path):
+    """A session killed in the middle of a journal write leaves Optuna's lock behind. With the
+    relative path of ``--dir out`` the lock's link pointed beside itself, at nothing, so the
+    grace period never began and the resume waited for ever (the SIGKILL test above hit it
+    under load); now the lock is broken after JOURNAL_LOCK_GRACE_S (2 s here)."""
+    args = ["paper-calm", "--param", "kx=0.3:1.5", "--seeds", "1", "--duration", "3", "--batch", "1",
+            "--dir", "out"]
+
+    def tune_with(prelude: str, trials: int, timeout: float) -> subprocess.CompletedProcess:
+        code = ("import os, sys\nfrom sim.experiments import tune\nfrom sim.experiments.tune import search\n"
+                f"{prelude}\nsys.exit(tune.main(sys.argv[1:]))")
+        return subprocess.run([sys.executable, "-c", code, *args, "--trials", str(trials)], cwd=tmp_path,
+                              capture_output=True, text=True, timeout=timeout,
+                              env={**os.environ, "PYTHONPATH": REPO})
+
+    assert tune_with("", 2, 240).returncode == 0
+    lock = tmp_path / "out" / "study.journal.lock"
+    # dies inside its first journal write, after the write, before the lock is released
+    killed = tune_with("os.fsync = lambda fd: os._exit(9)", 3, 240)
+    assert killed.returncode == 9 and os.path.islink(lock), killed.stderr
+    res = tune_with("search.JOURNAL_LOCK_GRACE_S = 2", 3, 120)
+    assert res.returncode == 0, res.stderr
+    assert "Forcibly releasing the lock file" in res.stderr and not os.path.lexists(lock)
+    assert "(resumed: 2 complete trials stored)" in res.stderr
+    assert len(_complete(_journal(tmp_path / "out" / "study.journal"))) == 3

@@ -14,12 +14,20 @@ marked FAIL and its gains are queued again, and the search continues until the s
 ``--trials`` complete trials. A study remembers what it was made for (:meth:`TuneSpec.fingerprint`:
 scenarios, ranges, seeds, duration, model error, standoff, weights) and refuses to resume
 with other settings.
+
+A journal file is locked while a process writes it (Optuna's symlink lock, ``FILE.lock``). A
+session killed in the middle of a write leaves the lock behind; the next session breaks it
+once it has stood :data:`JOURNAL_LOCK_GRACE_S` without the journal changing. The lock is
+made with the journal's absolute path: Optuna points the link at the path it is given, and a
+relative one (``--dir out``) left a link that resolves beside itself, to nothing, so the
+grace period never started and the resume waited for ever.
 """
 from __future__ import annotations
 
 import dataclasses
 import hashlib
 import math
+import os
 import warnings
 from dataclasses import dataclass
 from typing import Any, Callable, Sequence
@@ -35,6 +43,8 @@ from sim.experiments.tune.cost import (WEIGHTS, RunCost, TrialCost, Weights, bou
 from sim.experiments.tune.space import Param
 
 SAMPLERS = ("tpe", "cmaes")
+#: a journal's lock left by a killed session is broken after standing this long, s (Optuna's)
+JOURNAL_LOCK_GRACE_S = 30
 #: constraint value of a trial whose run diverged (Optuna: <= 0 is feasible)
 _DIVERGED_VIOLATION = 1e3
 
@@ -141,9 +151,11 @@ def open_storage(storage: str | None) -> Any:
         return None
     if "://" in storage:
         return storage
-    from optuna.storages.journal import JournalFileBackend, JournalStorage
+    from optuna.storages.journal import JournalFileBackend, JournalFileSymlinkLock, JournalStorage
+    path = os.path.abspath(storage)  # the lock's link must resolve (module docstring)
     try:
-        return JournalStorage(JournalFileBackend(storage))
+        return JournalStorage(JournalFileBackend(
+            path, lock_obj=JournalFileSymlinkLock(path, grace_period=JOURNAL_LOCK_GRACE_S)))
     except OSError as exc:
         raise TuneError(f"--storage: cannot open journal file {storage!r}: {exc}") from None
 
