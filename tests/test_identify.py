@@ -13,11 +13,14 @@ import pytest
 
 from core.identify import IdentifyError, identify, load_params_file, load_recording, main
 from core.tuning import PAPER_BOUNDS
+from sim.experiments.executor import run_tasks
 from sim.experiments.run import run_scenario
 from sim.params import DEFAULT_PARAMS
 from sim.scenario import PAPER_CALM, ScenarioError, build, load_scenario
 
 IDENTIFIED = ("Xud", "Yvd", "Zwd", "Nrd", "Xu", "Yv", "Zw", "Nr")
+#: paper-calm seeds flown with the identified model (about 3 s of CPU each)
+CALM_SEEDS = (1, 2, 3)
 
 
 @pytest.fixture(scope="module")
@@ -56,17 +59,26 @@ def test_the_written_params_file_loads_as_the_vehicle_parameter_set(params_file)
     make_params(params)   # loads wherever the reference set does (the simulator's [vehicle] too)
 
 
-def test_paper_calm_with_the_identified_model_meets_the_papers_bounds(params_file, tmp_path):
+def _calm_summary(task: tuple[str, int]) -> dict:
+    path, seed = task
+    return run_scenario(load_scenario(path), seed, keep_series=False)["summary"]
+
+
+def test_paper_calm_with_the_identified_model_meets_the_papers_bounds(params_file):
     text = PAPER_CALM.replace("[model]\nerror = 0.2", f'[model]\nerror = 0.0\nparams = "{params_file.name}"')
+    assert text != PAPER_CALM
     sc_path = params_file.parent / "calm-identified.toml"
     sc_path.write_text(text, encoding="utf-8")
     sc = load_scenario(sc_path)
     _, _, cfg = build(sc)
     assert cfg.model.params["Yvd"] == load_params_file(params_file)["Yvd"] != DEFAULT_PARAMS["Yvd"]
-    s = run_scenario(sc, keep_series=False)["summary"]
-    for key, bound in dataclasses.asdict(PAPER_BOUNDS["paper-calm"]).items():
-        assert s[key] <= bound, f"{key} = {s[key]:.4g} > {bound}"
-    assert s["final_mode"] == "SERVOING" and s["collisions"] == 0
+    # the seeds two at a time (the suite runs on 2 cores)
+    runs = run_tasks(_calm_summary, [(str(sc_path), s) for s in CALM_SEEDS], jobs=2)
+    for seed, s in zip(CALM_SEEDS, runs):
+        for key, bound in dataclasses.asdict(PAPER_BOUNDS["paper-calm"]).items():
+            assert s[key] <= bound, f"seed {seed}: {key} = {s[key]:.4g} > {bound}"
+        assert s["final_mode"] == "SERVOING" and s["collisions"] == 0, seed
+        assert s["servoing_fraction_after_settle"] == 1.0, seed
 
 
 def _one_line_error(capsys, argv) -> str:
