@@ -209,7 +209,8 @@ class MainScreen(Screen):
                 self.alert(a.get("level", "info"), a.get("text", ""), a.get("t"))
         tun = tel.get("tuning") or {}
         segs = tun.get("segments") or []
-        self.plots.set_view(bounds=tun.get("bounds"), segment_t=segs[-1]["start_s"] if segs else None)
+        self.plots.set_view(bounds=tun.get("bounds"),  # "segment" scale: from the segment's settle
+                            segment_t=segs[-1]["start_s"] + tun.get("settle_s", 0.0) if segs else None)
         self._watch_step((prev or {}).get("tuning"), tun)
         self.plots.add(tel.get("t", 0.0), tel.get("errors") or {})
         sp = tel.get("setpoint") or {}

@@ -339,6 +339,26 @@ def test_change_label_made_now_is_whole(recording):
     _run(recording, (160, 50), body)
 
 
+def test_change_labels_close_together_are_cut_short_not_run_into_each_other(recording):
+    """Two changes a few seconds apart: the older label ends with an ellipsis a space before
+    the newer one (it read "kx=0x_d=3" when the newer was written over it); one far from both
+    stays whole."""
+    from console.widgets.plots import LABEL_W
+
+    async def body(app, pilot):
+        plots = app.query_one("#plots")
+        t = recording[0][-1]["t"]
+        col_s = plots.window_s / (plots.size.width - LABEL_W - 1)  # seconds per column of the plot
+        plots.mark(t - 45.0, "kpsi=0.5")
+        plots.mark(t - 20.0, "kx=0.85")
+        plots.mark(t - 20.0 + 3.5 * col_s, "x_d=3")
+        plots.add(t + 0.2, recording[0][-1]["errors"])
+        await pilot.pause()
+        changes = next(r for r in _rows(plots) if r.startswith("changes"))
+        assert "kpsi=0.5" in changes and "k\u2026 x_d=3" in changes, changes
+    _run(recording, (160, 50), body)
+
+
 def test_plot_scale_key_fixes_the_plots_to_the_paper_bounds_and_shades_them(recording):
     """b: auto -> bounds (half-scale 1.5 x the bound, the band shaded) -> segment -> auto."""
     from console.widgets.plots import BAND_BG

@@ -5,7 +5,8 @@ and w columns draws 2w x 4h dots. Setpoint and gain changes are marked with a ve
 across every band and labelled in the first. The paper's bound of each error (telemetry
 ``tuning.bounds``, core.tuning) is shaded behind its trace; the scale (:data:`SCALES`) is the
 window's largest error ("auto"), 1.5 times the bound ("bounds"), or the largest error since
-the last segment started ("segment": centimetre errors visible after a large transient).
+the last segment settled ("segment": its first ``settle_s``, 5 s, left out as the segment's
+statistics leave it out, so centimetre errors are visible soon after a large transient).
 Drawn with Textual's line API (``render_line``
 returns Strips): a plot is a dot image, not text to lay out.
 """
@@ -66,7 +67,7 @@ class ErrorPlots(Widget):
         self.bounds: dict | None = None
         #: one of SCALES
         self.scale = "auto"
-        #: core time the last segment started ("segment" scale)
+        #: core time the last segment settled ("segment" scale: its start + settle_s)
         self.segment_t: float | None = None
 
     def set_view(self, bounds: dict | None = None, scale: str | None = None,
@@ -213,14 +214,19 @@ class ErrorPlots(Widget):
                 for s0, e0 in zip(starts, ends):
                     segs.append(Segment(line[s0:e0], styles[int(cls[s0])]))
                 strips.append(Strip(segs, W))
-        # the last line: change labels, each starting at its mark (a newer label written over
-        # an older one); one too close to the right edge (a change just made) ends there
+        # the last line: change labels, each starting at its mark (one too close to the right
+        # edge, a change just made, ends there); a label that would run into the next one is
+        # cut short with an ellipsis a space before it, or left out if no two cells are free
         line = [" "] * pw
-        for c, lab in sorted(mark_cols.items()):
+        labels = sorted(mark_cols.items())
+        starts = [max(0, min(c, pw - len(lab[:pw]))) for c, lab in labels]
+        for i, (c, lab) in enumerate(labels):
             lab = lab[:pw]
-            c = max(0, min(c, pw - len(lab)))
-            for i, ch in enumerate(lab):
-                line[c + i] = ch
+            room = starts[i + 1] - 1 - starts[i] if i + 1 < len(labels) else pw - starts[i]
+            if room < len(lab):
+                lab = lab[:room - 1] + "\u2026" if room >= 2 else ""
+            for j, ch in enumerate(lab):
+                line[starts[i] + j] = ch
         strips.append(Strip([Segment("changes".ljust(LABEL_W), DIM), Segment("".join(line), MARK_STYLE)], W))
         self._strips = strips
 
