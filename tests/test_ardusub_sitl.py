@@ -104,6 +104,33 @@ def rc_input(mon, timeout: float = 3.0):
     return m.chan3_raw, m.chan4_raw, m.chan5_raw, m.chan6_raw
 
 
+def test_the_virtual_autopilots_default_rates_are_the_firmwares(sitl):
+    """What the firmware streams unasked on a serial port (SERIAL1: nothing here asks it for
+    rates) against the virtual autopilot's table, on the firmware's own clock: each message
+    counted between a first and a last ATTITUDE, whose time_boot_ms give the span."""
+    from sim.virtual.autopilot import DEFAULT_RATES_HZ
+    mon = monitor(sitl)
+    try:
+        assert mon.wait_heartbeat(timeout=30) is not None
+        seen: list[tuple[str, int | None]] = []
+        t_end = time.monotonic() + 8.0
+        while time.monotonic() < t_end:
+            m = mon.recv_match(blocking=True, timeout=0.5)
+            if m is not None and m.get_type() in DEFAULT_RATES_HZ:
+                seen.append((m.get_type(), m.time_boot_ms if m.get_type() == "ATTITUDE" else None))
+    finally:
+        mon.close()
+    att = [i for i, (name, _) in enumerate(seen) if name == "ATTITUDE"]
+    first, last = att[1], att[-1]          # the first ATTITUDE after a whole cycle's start
+    span_s = (seen[last][1] - seen[first][1]) / 1000.0
+    assert span_s > 5.0, span_s
+    counts = {name: 0 for name in DEFAULT_RATES_HZ}
+    for name, _ in seen[first + 1:last + 1]:
+        counts[name] += 1
+    for name, hz in DEFAULT_RATES_HZ.items():
+        assert abs(counts[name] - hz * span_s) <= 1.5, (name, counts[name], hz, span_s)
+
+
 def test_arm_mode_refusal_with_reason_and_disarm(core):
     assert wait_for(lambda: "JS_GAIN_DEFAULT" in core.params and core.gcs_sysid_param() is not None, 10.0)
     assert core.gcs_sysid_param() == ("MAV_GCS_SYSID", 255.0)  # this firmware's name

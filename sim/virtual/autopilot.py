@@ -37,12 +37,13 @@ PARAMS: dict[str, tuple[int, float]] = {
 _INT_TYPES = (mavlink.MAV_PARAM_TYPE_INT8, mavlink.MAV_PARAM_TYPE_INT16, mavlink.MAV_PARAM_TYPE_INT32,
               mavlink.MAV_PARAM_TYPE_UINT8, mavlink.MAV_PARAM_TYPE_UINT16, mavlink.MAV_PARAM_TYPE_UINT32)
 
-#: Messages sent unasked, with ArduSub's default rates (Hz, measured on the SITL build of
-#: docs/HARDWARE.md; SYSTEM_TIME and BATTERY_STATUS with the other 2 Hz groups).
+#: Messages sent unasked, with ArduSub's default rates (Hz, as the SITL build of
+#: docs/HARDWARE.md streams them on SERIAL0 and SERIAL1 alike: SYSTEM_TIME and BATTERY_STATUS,
+#: the EXTRA3 group, at 3 Hz like GLOBAL_POSITION_INT; tests/test_ardusub_sitl.py compares).
 DEFAULT_RATES_HZ = {"HEARTBEAT": 1.0, "ATTITUDE": 10.0, "VFR_HUD": 10.0, "GLOBAL_POSITION_INT": 3.0,
                     "SYS_STATUS": 2.0, "SCALED_PRESSURE": 2.0, "SCALED_PRESSURE2": 2.0,
-                    "SERVO_OUTPUT_RAW": 2.0, "RC_CHANNELS": 2.0, "SYSTEM_TIME": 2.0,
-                    "BATTERY_STATUS": 2.0}
+                    "SERVO_OUTPUT_RAW": 2.0, "RC_CHANNELS": 2.0, "SYSTEM_TIME": 3.0,
+                    "BATTERY_STATUS": 3.0}
 #: REQUEST_DATA_STREAM groups, as ArduPilot maps them (MAV_DATA_STREAM_ALL = every group).
 STREAMS = {mavlink.MAV_DATA_STREAM_RAW_SENSORS: ("SCALED_PRESSURE", "SCALED_PRESSURE2"),
            mavlink.MAV_DATA_STREAM_EXTENDED_STATUS: ("SYS_STATUS",),
