@@ -37,6 +37,15 @@ LOST WALL  armed, no accepted fix for ``lost_wall_timeout_s``: same station keep
            dead reckoning, never steering on a stale wall estimate. Back to SERVOING on the
            next accepted fix. After ``lost_hold_s`` (10 s) an alarm; after
            ``lost_failsafe_s`` (30 s) FAILSAFE with ``failsafe_action``.
+IDENT      the identification manoeuvre (:mod:`core.manoeuvre`, for ``sonarservo identify``):
+           ``{"op": "ident"}`` (optional ``"plan"`` overrides of its defaults) starts it from
+           SEARCHING, SERVOING, WALL END or LOST WALL, armed; the thrust is the plan's open-loop
+           script at the time since the start (no feedback at all; fixes are still fused but
+           change no mode). Back to SEARCHING (station keeping) when the plan is complete,
+           on ``ident_stop``, or when an accepted fix or the estimate puts the wall nearer
+           than ``min_standoff_m`` + ``IDENT_CLEARANCE_M`` (0.5 m). Refused in DISARMED,
+           FAILSAFE, TOO NEAR and CORNER; a stale navigation, a link down, ``stop`` and
+           ``disarm`` act as in every mode. Progress: telemetry ``ident``.
 FAILSAFE   navigation stale (DVL, gyro or depth older than ``nav_stale_timeout_s``), a link
            disconnected for ``link_down_timeout_s``, or the ``stop`` command: zero thrust.
            The wall lost for ``lost_failsafe_s``: ``failsafe_action`` "zero" (thrust),
@@ -51,7 +60,7 @@ FAILSAFE   navigation stale (DVL, gyro or depth older than ``nav_stale_timeout_s
            ``stop`` also disarms the link.
 
 Arming resets the fusion, the detector's fix history, the integrators, the consistency
-monitor, the surge monitor and the corner logic. Every transition is recorded (``mode``) with its reason.
+monitor, the surge monitor, the corner logic and the identification manoeuvre. Every transition is recorded (``mode``) with its reason.
 
 Telemetry units: the ``estimate`` block is SI (psi, phi, theta in rad), as the estimator
 produces it; operator-facing angles carry ``_deg`` (``setpoint.psi_d_deg``,
@@ -83,6 +92,7 @@ from core.fossen import SONAR_LEVER_ARM, wrap
 from core.fusion import ConsistencyMonitor, Estimate, WallEstimator, distance_rate
 from core.validate import ParameterError, choice
 from core.link import Link
+from core.manoeuvre import ident_step, ident_thrust, parse_ident
 from core.messages import (AttitudeSample, AutopilotState, AutopilotText, DepthSample, DvlSample,
                            GyroSample, SonarFrame, WallStatus)
 from core.recorder import jsonable
@@ -91,7 +101,8 @@ from core.tuning import TuningJournal
 DISARMED, SEARCHING, SERVOING, LOST_WALL, FAILSAFE = ("DISARMED", "SEARCHING", "SERVOING",
                                                       "LOST WALL", "FAILSAFE")
 WALL_END, CORNER, TOO_NEAR = "WALL END", "CORNER", "TOO NEAR"
-MODES = (DISARMED, SEARCHING, SERVOING, WALL_END, CORNER, TOO_NEAR, LOST_WALL, FAILSAFE)
+IDENT = "IDENT"
+MODES = (DISARMED, SEARCHING, SERVOING, WALL_END, CORNER, TOO_NEAR, LOST_WALL, FAILSAFE, IDENT)
 WALL_MODES = (SERVOING, WALL_END, CORNER, TOO_NEAR)  # steering on the wall (eqs. 7-8)
 WALL_END_ACTIONS = ("hold", "reverse", "turn")
 CORNER_ACTIONS = ("turn", "hold")
@@ -106,6 +117,8 @@ END_CLEAR_FIXES = 3                # WALL END is left after this many fixes with
 CORNER_DONE_DEG = 5.0              # the turn is done when |psi - psi_d| is below this
 TOO_NEAR_HYSTERESIS_M = 0.2        # TOO NEAR is left beyond min_standoff_m + this
 WALL_END_HYSTERESIS_M = 0.5        # WALL END is left when the end is beyond lookahead + this
+IDENT_CLEARANCE_M = 0.5            # IDENT ends with the wall nearer than min_standoff_m + this
+IDENT_FROM = (SEARCHING, SERVOING, WALL_END, LOST_WALL)   # the modes IDENT may start from
 DETECTOR_KEYS = ("threshold", "min_range_m", "ransac_tol_m", "ransac_iters", "min_inliers",
                  "fit", "smooth_px")
 SETPOINT_KEYS = tuple(SETPOINT_BOUNDS)
@@ -312,6 +325,10 @@ class Engine:
         #: None, or {"since", "psi_e" (rad), "force_N" (the surge force found at detection)}
         self.surge_monitor = SurgeResponseMonitor(self.model)
         self._evasion: dict | None = None
+        #: the identification manoeuvre under way: None, or {"plan": IdentPlan, "t0": start, s}
+        self._ident: dict | None = None
+        #: how the last one ended (telemetry ``ident`` after it): None or {"reason", "elapsed_s"}
+        self._ident_end: dict | None = None
         self._reset_situation()
         # start the estimator's history at the link's current time, so that a frame captured
         # before the first tick (e.g. at t = 0, delivered after the sonar latency) can be used
@@ -351,6 +368,11 @@ class Engine:
             return
         old = self.mode
         self.mode, self.mode_reason = mode, reason
+        if old == IDENT and mode != IDENT and self._ident is not None:
+            # however it ends (complete, stopped, the wall, a failsafe, disarmed): the script stops
+            self._ident_end = {"reason": reason, "elapsed_s": self.t - self._ident["t0"],
+                               "total_s": self._ident["plan"].duration_s}
+            self._ident = None
         if self.recorder is not None:
             self.recorder.write("mode", self.t, {"from": old, "to": mode, "reason": reason})
         if mode == FAILSAFE and old != FAILSAFE:
@@ -359,6 +381,8 @@ class Engine:
             self._alert("warning", f"wall lost: {reason}")
         elif mode in (WALL_END, CORNER, TOO_NEAR) and old != mode:
             self._alert("warning" if mode != CORNER else "info", f"{mode}: {reason}")
+        elif mode == IDENT or old == IDENT:
+            self._alert("info", f"{mode}: {reason}")
         if mode == LOST_WALL and old != LOST_WALL:
             self._lost_since, self._lost_level = self.t, "warning"
         elif mode != LOST_WALL and mode != FAILSAFE:
@@ -695,6 +719,9 @@ class Engine:
         if (self._evasion is not None or (event == "fault" and self.mode in WALL_MODES)) \
                 and self._evade(t, est, event):
             return
+        if self.mode == IDENT:
+            self._ident_mode(t, est)
+            return
         cfg = self.config
         age = self.fusion.fix_age(t)
         credible = bool(est.valid) and age <= cfg.lost_wall_timeout_s
@@ -881,6 +908,8 @@ class Engine:
                            "wall end: no along-wall motion wanted")
 
     def _control(self, est: Estimate) -> np.ndarray:
+        if self.mode == IDENT and self._ident is not None:
+            return self._ident_control()
         if self._evasion is not None and self.mode == TOO_NEAR:
             return self._evade_control(est)
         if self.mode in WALL_MODES:
@@ -907,6 +936,89 @@ class Engine:
         self.follower.reset_integral()  # disarmed or failsafe: integral action starts over
         self.tau_i = np.zeros(3)
         return np.zeros(4)
+
+    # ----------------------------------------------------------------------------------------
+    # the identification manoeuvre (IDENT)
+    def _ident_wall(self, est: Estimate | None, since: float) -> float | None:
+        """The wall's distance, m, when an accepted fix captured at ``since`` or later, or
+        the (valid) estimate, puts it nearer than ``min_standoff_m`` + ``IDENT_CLEARANCE_M``;
+        else None."""
+        near = math.inf
+        fix = self.last_fix
+        if fix is not None and fix.accepted and fix.t >= since and math.isfinite(fix.x):
+            near = fix.x
+        if est is not None and est.valid and math.isfinite(est.x):
+            near = min(near, float(est.x))
+        return near if near < self.config.min_standoff_m + IDENT_CLEARANCE_M else None
+
+    def _ident_mode(self, t: float, est: Estimate) -> None:
+        """IDENT goes on, or back to SEARCHING: the wall within the clearance, or the plan
+        complete."""
+        idn = self._ident
+        if idn is None:   # (not reached: leaving IDENT clears it, entering sets it)
+            self._set_mode(SEARCHING, "identification manoeuvre without a plan")
+            return
+        near = self._ident_wall(est, idn["t0"])
+        if near is not None:
+            self._set_mode(SEARCHING, f"wall {near:.1f} m away: identification stopped")
+        elif t - idn["t0"] >= idn["plan"].duration_s - 1e-9:
+            self._set_mode(SEARCHING, f"identification manoeuvre complete "
+                                      f"({idn['plan'].duration_s:g} s)")
+
+    def _ident_control(self) -> np.ndarray:
+        """IDENT's thrust: the plan's open-loop script at the time since the start
+        (:func:`core.manoeuvre.ident_thrust`); the integrators hold."""
+        idn = self._ident
+        tau_raw = ident_thrust(idn["plan"], self.t - idn["t0"], self.model.tau_max)
+        tau, sat = saturate(tau_raw, self.model.tau_max)
+        self.tau_raw, self.saturated = tau_raw, sat
+        self.tau_i = np.zeros(3)
+        self.errors = {"e_x": None, "e_psi_deg": None, "e_z": None, "e_ydot": None}
+        return tau
+
+    def _start_ident(self, cmd: dict) -> dict:
+        """The ``ident`` command: validate the plan (nothing applied on a bad value), check the
+        mode and the wall, start IDENT."""
+        extra = [k for k in cmd if k not in ("op", "plan")]
+        if extra:
+            return {"ok": False, "op": "ident", "error": f"{extra[0]}: unknown key of ident "
+                                                         f"(plan overrides go in 'plan')"}
+        why = {DISARMED: "disarmed: arm first", FAILSAFE: "in FAILSAFE: arm again first",
+               TOO_NEAR: "TOO NEAR the wall: wait until it has backed off",
+               CORNER: "turning a corner: wait until it is turned",
+               IDENT: "already flying it (ident_stop first)"}
+        if not self.link.armed or self.mode not in IDENT_FROM:
+            reason = why.get(self.mode) or (why[DISARMED] if not self.link.armed
+                                             else f"not from {self.mode}")
+            return {"ok": False, "op": "ident", "error": f"identification manoeuvre refused: {reason}"}
+        try:
+            plan = parse_ident(cmd.get("plan", {}))
+        except ValueError as exc:
+            return {"ok": False, "op": "ident", "error": f"plan: {exc}"}
+        near = self._ident_wall(self.estimate, self.t - self.config.lost_wall_timeout_s)
+        if near is not None:
+            return {"ok": False, "op": "ident", "error": (
+                f"identification manoeuvre refused: wall {near:.1f} m away, nearer than "
+                f"min_standoff_m + {IDENT_CLEARANCE_M:g} m")}
+        self._ident, self._ident_end = {"plan": plan, "t0": self.t}, None
+        self._set_mode(IDENT, f"identification manoeuvre started ({plan.duration_s:g} s, "
+                              f"{', '.join(plan.axes)})")
+        return {"ok": True, "op": "ident", "applied": {"mode": self.mode, **plan.as_dict(),
+                                                       "duration_s": plan.duration_s}}
+
+    def ident_status(self) -> dict | None:
+        """Telemetry ``ident``: the manoeuvre under way (``active`` True, ``axis``, ``step``,
+        ``elapsed_s``, ``total_s``, ``axes``), how the last one ended (``active`` False,
+        ``reason``, ``elapsed_s``, ``total_s``), or None (none since arming)."""
+        if self._ident is not None:
+            plan, el = self._ident["plan"], self.t - self._ident["t0"]
+            axis, step = ident_step(plan, el)
+            return {"active": True, "axis": axis, "step": step, "elapsed_s": _f(el),
+                    "total_s": _f(plan.duration_s), "axes": list(plan.axes)}
+        if self._ident_end is not None:
+            return {"active": False, **{k: (_f(v) if k != "reason" else v)
+                                        for k, v in self._ident_end.items()}}
+        return None
 
     def _wall_end_speed(self) -> float:
         """WALL END's along-wall speed, m/s: the visible end held ``WALL_END_HOLD_INSIDE_M``
@@ -973,6 +1085,9 @@ class Engine:
         ``stop``, ``revert`` (setpoint, gains, detector back to the defaults), and
         ``save_defaults`` with ``path`` (writes them as TOML; they become the defaults).
         ``{"op": "step", "key": K, "size": S, "hold_s": H}``: a step test (:mod:`core.tuning`).
+        ``{"op": "ident"}`` (optionally ``"plan": {...}``, overrides of
+        :data:`core.manoeuvre.IDENT_DEFAULTS`) starts the identification manoeuvre (IDENT),
+        ``{"op": "ident_stop"}`` ends it.
         """
         ack = self._command(cmd)
         if self.recorder is not None:
@@ -1024,6 +1139,7 @@ class Engine:
             self._evasion = None
             self._reset_situation()
             self._set_mode(SEARCHING, "armed by operator")
+            self._ident = self._ident_end = None
             return {"ok": True, "op": "arm", "applied": {"armed": bool(self.link.armed), "mode": self.mode}}
         if op == "disarm":
             self.link.disarm()
@@ -1038,6 +1154,14 @@ class Engine:
             self._failsafe_latched = True
             self._set_mode(FAILSAFE, "stop command")
             return {"ok": True, "op": "stop", "applied": {"armed": bool(self.link.armed), "mode": self.mode}}
+        if op == "ident":  # the identification manoeuvre (IDENT)
+            return self._start_ident(cmd)
+        if op == "ident_stop":
+            if self.mode != IDENT:
+                return {"ok": False, "op": "ident_stop",
+                        "error": f"no identification manoeuvre under way (mode {self.mode})"}
+            self._set_mode(SEARCHING, "identification stopped by operator")
+            return {"ok": True, "op": "ident_stop", "applied": {"mode": self.mode, **self.ident_status()}}
         if op == "step":  # a step test (core.tuning): refused unless SERVOING
             return self.tuning.start_step(cmd, self.t, self.mode, self.follower.setpoint.as_dict(),
                                           self.config.min_standoff_m, self._apply_set)
@@ -1056,7 +1180,7 @@ class Engine:
                 return {"ok": False, "op": "save_defaults", "error": f"path: cannot write {path!r}: {exc}"}
             self._defaults = (self.follower.setpoint, self.follower.gains, self.detector.config)
             return {"ok": True, "op": "save_defaults", "applied": {"path": path, **self._params_dict()}}
-        return {"ok": False, "op": op, "error": f"op: unknown operation {op!r}; known: set, arm, disarm, stop, revert, save_defaults, step"}
+        return {"ok": False, "op": op, "error": f"op: unknown operation {op!r}; known: set, arm, disarm, stop, revert, save_defaults, step, ident, ident_stop"}
 
     def _apply_set(self, values: dict) -> dict:
         """Validate every key first, then apply all (nothing half-applied)."""
@@ -1184,6 +1308,7 @@ class Engine:
             "truth": truth, "consistency": {k: (_f(v) if isinstance(v, float) else v)
                                             for k, v in self.consistency.summary().items()},
             "situation": self.situation(), "tuning": self.tuning.telemetry(),
+            "ident": self.ident_status(),
         }
 
     def situation(self) -> dict:

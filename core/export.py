@@ -63,7 +63,8 @@ ALERT_LEVELS = {"debug": DEBUG, "info": INFO, "warn": WARNING, "warning": WARNIN
 #: stops short of the end, the operator decides what next), TOO NEAR and LOST WALL warn,
 #: FAILSAFE is an error, CORNER (turned on its own) and the happy-path modes are info
 MODE_LEVELS = {"FAILSAFE": ERROR, "LOST WALL": WARNING, "WALL END": WARNING, "TOO NEAR": WARNING,
-               "CORNER": INFO, "DISARMED": INFO, "SEARCHING": INFO, "SERVOING": INFO}
+               "CORNER": INFO, "DISARMED": INFO, "SEARCHING": INFO, "SERVOING": INFO,
+               "IDENT": INFO}
 #: Damaged-line warnings printed by ``sonarservo export`` before only a count is (a cut end
 #: is always printed).
 MAX_WARNINGS_SHOWN = 20

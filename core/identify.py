@@ -13,8 +13,9 @@ v, heave w, yaw r) the decoupled row of the equations of motion (paper eq. 5, do
 and quadratic damping (``Xu`` ... ``Nr``, ``Xuu`` ... ``Nrr``), ``b`` = B - W the buoyancy
 offset (``buoy_excess_N``, heave only). ``tau_i`` is the thrust the thrusters produced: the
 recorded command through the thrusters' first-order lag ``T_thr`` (given). The Coriolis and
-restoring couplings between axes are left out: the identification manoeuvre (``sonarservo
-run ident``, :mod:`sim.ident`) excites one axis at a time, so they stay small.
+restoring couplings between axes are left out: the identification manoeuvre (the engine's
+IDENT mode, :mod:`core.manoeuvre`; rehearsed by ``sonarservo run ident``) excites one axis at
+a time, so they stay small.
 
 The equation is integrated over consecutive, non-overlapping windows of the velocity samples
 (DVL u, v, w; gyro r), so no velocity is differentiated: per window [t_a, t_b]
@@ -26,8 +27,11 @@ out negative (not physical) is fixed at zero and the rest refitted. Confidence i
 1.96 sigma) come from the residual covariance ``s^2 (A^T A)^-1``, ``s^2 = RSS / (n - p)``.
 
 The recording is read through :func:`load_recording` (:class:`IdentData`: commands and sensor
-samples only, never a simulator's state): the thrust actually sent is the ``thrust`` journal
-(``/sonarservo/journal/thrust``, written by an identification run), else each tick's ``tau``.
+samples only, never a simulator's state): the thrust actually sent is each armed tick's ``tau``
+(``/sonarservo/tick``; recordings made before IDENT existed carry it as the ``thrust`` journal,
+``/sonarservo/journal/thrust``, which is then read instead). When the recording holds ticks in
+IDENT, only the velocity samples of those stretches are fitted (the closed-loop rest of a tank
+trial, near the wall, is left out); otherwise every sample while commanded.
 """
 from __future__ import annotations
 
@@ -140,6 +144,8 @@ class IdentData:
         Depth samples, m.
     t_att, phi, theta : ndarray, shape (a,)
         Attitude samples: roll, pitch, rad.
+    spans : tuple of (float, float)
+        The stretches flown in IDENT (the engine's identification manoeuvre), s.
     """
 
     t_tau: np.ndarray
@@ -155,6 +161,8 @@ class IdentData:
     t_att: np.ndarray = field(default_factory=lambda: np.zeros(0))
     phi: np.ndarray = field(default_factory=lambda: np.zeros(0))
     theta: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    #: (start, end) of each stretch in IDENT, s; empty = fit every sample while commanded
+    spans: tuple[tuple[float, float], ...] = ()
 
     def velocity(self, axis: str) -> tuple[np.ndarray, np.ndarray]:
         """(t, nu_i) of an axis: DVL u, v, w or gyro r."""
@@ -173,7 +181,7 @@ def load_recording(path: str | Path) -> IdentData:
     """
     from core.recording.reader import RecordingReadError, iter_recording
     from core.recording.schemas import INPUT, JOURNAL, PREFIX
-    thrust, ticks = [], []
+    thrust, ticks, spans = [], [], []
     dvl, gyro, depth, att = [], [], [], []
     try:
         for m in iter_recording(path):
@@ -183,6 +191,13 @@ def load_recording(path: str | Path) -> IdentData:
             elif m.topic == f"{PREFIX}/tick":
                 if d.get("mode") not in (None, "DISARMED") and d.get("tau") is not None:
                     ticks.append((d["t"], *d["tau"]))
+                if d.get("mode") == "IDENT":
+                    if spans and spans[-1][2]:
+                        spans[-1][1] = d["t"]
+                    else:
+                        spans.append([d["t"], d["t"], True])
+                elif spans:
+                    spans[-1][2] = False
             elif m.topic == f"{INPUT}/dvl":
                 if d.get("valid") and None not in (d.get("u"), d.get("v"), d.get("w")):
                     dvl.append((d["t"], d["u"], d["v"], d["w"]))
@@ -210,7 +225,8 @@ def load_recording(path: str | Path) -> IdentData:
     c, dv, gy, dp, at = arr(cmds, 5), arr(dvl, 4), arr(gyro, 2), arr(depth, 2), arr(att, 3)
     return IdentData(t_tau=c[:, 0], tau=c[:, 1:5], t_dvl=dv[:, 0], u=dv[:, 1], v=dv[:, 2], w=dv[:, 3],
                      t_gyro=gy[:, 0], r=gy[:, 1], t_depth=dp[:, 0], z=dp[:, 1],
-                     t_att=at[:, 0], phi=at[:, 1], theta=at[:, 2])
+                     t_att=at[:, 0], phi=at[:, 1], theta=at[:, 2],
+                     spans=tuple((float(a), float(b)) for a, b, _ in spans))
 
 
 # --------------------------------------------------------------------------------------------
@@ -315,6 +331,8 @@ def fit_axis(data: IdentData, axis: str, given: dict | None = None,
     ts, vs = data.velocity(axis)
     t0, t1 = data.t_tau[0], data.t_tau[-1]
     keep = (ts >= t0) & (ts <= t1)
+    if data.spans:   # the identification manoeuvre's stretches only (module docstring)
+        keep &= np.any([(ts >= a) & (ts <= b) for a, b in data.spans], axis=0)
     ts, vs = ts[keep], vs[keep]
     wins = _windows(ts, window_s)
     heave = axis == "heave"

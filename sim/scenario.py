@@ -19,8 +19,8 @@ tables or keys, and bad values, raise :class:`ScenarioError` naming the file, ta
 [model]     error = 0.2          # relative error of every term of the controller's model, [0, 0.9]
             params = "PARAMS.toml"   # the controller's model from this file (sonarservo identify;
                                      # relative to the scenario file), the error then applied to it
-[ident]     axes = ["surge", "sway", "heave", "yaw"]   # open-loop identification manoeuvre
-            amplitudes = [0.1, 0.25, 0.5]  step_s = 8.0  rest_s = 6.0   # (sim.ident)
+[ident]     axes = ["surge", "sway", "heave", "yaw"]   # the engine flies its IDENT mode from
+            amplitudes = [0.1, 0.25, 0.5]  step_s = 8.0  rest_s = 6.0   # t = 0 (core.manoeuvre)
             sweep_s = 30.0  sweep_hz = [0.02, 0.4]  sweep_amplitude = 0.3  lead_s = 5.0
 [waves]     height_m = 0.15  period_s = 1.5  direction_deg = 0.0   # regular Airy; absent = calm
             reflection = 0.0     # coefficient R of the start wall's reflection, [0, 1] (docs/VEHICLE.md §5)
@@ -171,14 +171,16 @@ start_along_m = 2.0
 corner = "turn"
 """
 
-# Identification manoeuvres for `sonarservo identify` (sim.ident, docs/SCENARIOS.md "Model
-# identification"): thrust doublets and a sine sweep on each axis in turn, open loop, 40 m from
-# the wall (beyond the sonar's 8 m: the engine searches and the script flies), 1.5 m deep in a
-# 6 m deep basin so the heave doublets (about 2.5 m down and back) stay clear of the floor.
+# Identification manoeuvres for `sonarservo identify` (core.manoeuvre, docs/SCENARIOS.md "Model
+# identification"): the runner arms and sends the engine {"op": "ident"} with this [ident]
+# plan, and the engine's IDENT mode flies thrust doublets and a sine sweep on each axis in turn,
+# open loop, 40 m from the wall (beyond the sonar's 8 m: no fix ends it), 1.5 m deep in a 6 m
+# deep basin so the heave doublets (about 2.5 m down and back) stay clear of the floor. The
+# plan takes 485 s; the run ends 5 s after it, back in SEARCHING (station keeping).
 IDENT = """\
 # Model identification: open-loop thrust steps and sine sweeps on each axis, away from the wall.
 [run]
-duration_s = 485.0
+duration_s = 490.0
 seed = 1
 settle_s = 5.0
 
@@ -194,7 +196,8 @@ depth_m = 6.0
 error = 0.0
 
 [sonar]
-# not used (the trial drops the frames: sim.ident); pinged slowly to spare the renderer
+# no wall in reach (IDENT would stop within min_standoff_m + 0.5 m of one); pinged slowly
+# to spare the renderer
 rate_hz = 0.5
 
 [ident]
@@ -254,7 +257,8 @@ class Scenario:
     faults: tuple = ()
     #: the controller's model parameters from ``[model] params`` (core.identify), or None
     model_params: dict | None = None
-    #: the identification manoeuvre (``[ident]``, :class:`sim.ident.IdentPlan`), or None
+    #: the identification manoeuvre (``[ident]``, :class:`core.manoeuvre.IdentPlan`) the runner
+    #: starts the engine's IDENT with, or None
     ident: Any = None
 
 
@@ -273,7 +277,7 @@ _TABLES = {
     "modes": set(MODE_KEYS),
     "contact": {"solid", "hull_radius_m", "hull_half_axis_m"},
     "faults": None,
-    "ident": None,  # checked by sim.ident.parse_ident
+    "ident": None,  # checked by core.manoeuvre.parse_ident
 }
 
 
@@ -359,7 +363,7 @@ def parse_scenario(text: str, name: str, source: str) -> Scenario:
     if "params" in data.get("model", {}):
         kw["model_params"] = _model_params(source, data["model"]["params"])
     if "ident" in data:
-        from sim.ident import parse_ident
+        from core.manoeuvre import parse_ident
         try:
             kw["ident"] = parse_ident(data["ident"])
         except ValueError as exc:

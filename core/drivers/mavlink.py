@@ -86,7 +86,7 @@ NAMED_VALUES = ("SS_X", "SS_E_X", "SS_E_PSI", "SS_E_Z", "SS_MODE")
 #: SS_MODE codes, one per engine mode (core.engine.MODES; anything else is 99). The first five
 #: keep the codes they had before the off-the-happy-path modes came (ground-station widgets).
 MODE_CODES = {"DISARMED": 0, "SEARCHING": 1, "SERVOING": 2, "LOST WALL": 3, "FAILSAFE": 4,
-              "WALL END": 5, "CORNER": 6, "TOO NEAR": 7}
+              "WALL END": 5, "CORNER": 6, "TOO NEAR": 7, "IDENT": 8}
 #: STATUSTEXT severities that become operator alarms / warnings (the rest: info).
 _ALARM_SEVERITY = 3      # MAV_SEVERITY_EMERGENCY .. MAV_SEVERITY_ERROR
 _WARNING_SEVERITY = 4    # MAV_SEVERITY_WARNING

@@ -175,13 +175,7 @@ def _run(scenario: Any, seed: int | None, duration: float | None, record: str | 
 
     rec = _RunRecorder([open_recorder(p, lossless=True, frame_every=record_frames if p == record else None)
                         for p in (record, extra_record) if p]) if record or extra_record else None
-    drive = link
-    if sc.ident is not None:  # an identification trial: the script flies while the engine searches
-        from sim.ident import IdentLink
-        drive = IdentLink(link, sc.ident, cfg.model.tau_max, rec)
-    engine = Engine(rec.tap(drive) if rec is not None else drive, cfg, truth=truth, recorder=rec)
-    if drive is not link:
-        drive.engine = engine
+    engine = Engine(rec.tap(link) if rec is not None else link, cfg, truth=truth, recorder=rec)
     if rec is not None:
         rec.attach(engine, _scenario_source(sc, seed))
         rec.write("header", 0.0, {"scenario": sc.name, "source": sc.source, "seed": seed,
@@ -189,6 +183,10 @@ def _run(scenario: Any, seed: int | None, duration: float | None, record: str | 
     ack = engine.command({"op": "arm"})
     if not ack.get("ok"):
         raise RuntimeError(f"could not arm the simulated vehicle: {ack}")
+    if sc.ident is not None:  # an identification trial: the engine's IDENT flies the plan
+        ack = engine.command({"op": "ident", "plan": sc.ident.as_dict()})
+        if not ack.get("ok"):
+            raise RuntimeError(f"the identification manoeuvre was refused: {ack.get('error')}")
     n = int(round(dur * cfg.control_rate_hz))
     rows = np.empty((n, len(CSV_COLUMNS) - 1))
     modes: list[str] = []

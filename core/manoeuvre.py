@@ -1,13 +1,10 @@
 """The identification manoeuvre: open-loop thrust steps and sine sweeps on each actuated axis.
 
-A scenario's ``[ident]`` table (:mod:`sim.scenario`, the built-in ``ident``) makes the run an
-identification trial for ``sonarservo identify`` (:mod:`core.identify`): while the engine is
-armed and has no wall (SEARCHING: the vehicle starts far from it), :class:`IdentLink` sends
-the scripted thrust of :func:`ident_thrust` instead of the engine's station-keeping, and
-drops the sonar frames (no stray fix can end the search), and records each command it sends (recorder kind ``thrust``: ``/sonarservo/journal/thrust`` in
-an MCAP recording), because that, not the engine's tick, is what the thrusters were given.
-Any other mode (DISARMED, FAILSAFE) passes the engine's own command through: disarmed is
-zero thrust, a failsafe is the engine's.
+The engine flies it as its mode IDENT (:mod:`core.engine`, command ``{"op": "ident"}``, with
+optional ``"plan"`` overrides of :data:`IDENT_DEFAULTS`), so a tank trial and the simulated
+``ident`` scenario (:mod:`sim.scenario`, its ``[ident]`` table) fly the same code; the
+recording's tick records hold the thrust sent, which ``sonarservo identify``
+(:mod:`core.identify`) fits the model to.
 
 The sequence, axis after axis in ``axes`` order (surge, sway, heave, yaw by default): after
 ``lead_s`` of zero thrust, for each amplitude ``a`` of ``amplitudes`` (fractions of the axis'
@@ -25,13 +22,12 @@ from typing import Any
 
 import numpy as np
 
-from core.messages import SonarFrame
-from core.validate import bounded
+from core.validate import ParameterError, bounded
 
 #: actuated axis name -> index into tau (X, Y, Z, N)
 AXES = {"surge": 0, "sway": 1, "heave": 2, "yaw": 3}
 
-#: [ident] keys and their defaults (SI; amplitudes as fractions of tau_max)
+#: plan keys and their defaults (SI; amplitudes as fractions of tau_max)
 IDENT_DEFAULTS: dict[str, Any] = {
     "axes": ("surge", "sway", "heave", "yaw"),
     "amplitudes": (0.1, 0.25, 0.5),
@@ -46,7 +42,7 @@ IDENT_DEFAULTS: dict[str, Any] = {
 
 @dataclass(frozen=True, slots=True)
 class IdentPlan:
-    """A validated ``[ident]`` table (see the module docstring for the meaning of each field)."""
+    """A validated plan (see the module docstring for the meaning of each field)."""
 
     axes: tuple[str, ...] = IDENT_DEFAULTS["axes"]
     amplitudes: tuple[float, ...] = IDENT_DEFAULTS["amplitudes"]
@@ -67,30 +63,41 @@ class IdentPlan:
         """Length of the whole sequence, s."""
         return self.lead_s + len(self.axes) * self.axis_s
 
+    def as_dict(self) -> dict[str, Any]:
+        """The plan as JSON-able overrides (lists for the tuples): :func:`parse_ident` of it
+        gives the plan back."""
+        return {"axes": list(self.axes), "amplitudes": list(self.amplitudes),
+                "step_s": self.step_s, "rest_s": self.rest_s, "sweep_s": self.sweep_s,
+                "sweep_hz": list(self.sweep_hz), "sweep_amplitude": self.sweep_amplitude,
+                "lead_s": self.lead_s}
 
-def parse_ident(table: dict) -> IdentPlan:
-    """The ``[ident]`` table as an :class:`IdentPlan`.
+
+def parse_ident(table: Any) -> IdentPlan:
+    """A plan from overrides of :data:`IDENT_DEFAULTS` (a scenario's ``[ident]`` table, the
+    ``plan`` of an ``ident`` command); what is left out keeps its default.
 
     Raises
     ------
-    ValueError
+    ParameterError
         ``key: why`` for an unknown key or a bad value (:mod:`core.validate` style).
     """
+    if not isinstance(table, dict):
+        raise ParameterError(f"plan: {table!r} must be a table of {', '.join(IDENT_DEFAULTS)}")
     for k in table:
         if k not in IDENT_DEFAULTS:
-            raise ValueError(f"{k}: unknown key; known: {', '.join(IDENT_DEFAULTS)}")
+            raise ParameterError(f"{k}: unknown key; known: {', '.join(IDENT_DEFAULTS)}")
     axes = table.get("axes", IDENT_DEFAULTS["axes"])
     if (not isinstance(axes, (list, tuple)) or not axes
-            or any(a not in AXES for a in axes) or len(set(axes)) != len(axes)):
-        raise ValueError(f"axes: {axes!r} must be a non-empty list of distinct axes from "
-                         f"{', '.join(AXES)}")
+            or any(not isinstance(a, str) or a not in AXES for a in axes) or len(set(axes)) != len(axes)):
+        raise ParameterError(f"axes: {axes!r} must be a non-empty list of distinct axes from "
+                             f"{', '.join(AXES)}")
     amps = table.get("amplitudes", IDENT_DEFAULTS["amplitudes"])
     if not isinstance(amps, (list, tuple)) or not amps:
-        raise ValueError(f"amplitudes: {amps!r} must be a non-empty list of fractions of tau_max")
+        raise ParameterError(f"amplitudes: {amps!r} must be a non-empty list of fractions of tau_max")
     amps = tuple(bounded(f"amplitudes[{i}]", a, 0.0, 1.0, True) for i, a in enumerate(amps))
     hz = table.get("sweep_hz", IDENT_DEFAULTS["sweep_hz"])
     if not isinstance(hz, (list, tuple)) or len(hz) != 2:
-        raise ValueError(f"sweep_hz: {hz!r} must be [f0, f1], Hz")
+        raise ParameterError(f"sweep_hz: {hz!r} must be [f0, f1], Hz")
     f0 = bounded("sweep_hz[0]", hz[0], 0.0, 5.0, unit="Hz")
     f1 = bounded("sweep_hz[1]", hz[1], f0, 5.0, unit="Hz")
     return IdentPlan(
@@ -106,13 +113,13 @@ def parse_ident(table: dict) -> IdentPlan:
 
 
 def ident_thrust(plan: IdentPlan, t: float, tau_max: np.ndarray) -> np.ndarray:
-    """The scripted thrust at ``t`` seconds after arming.
+    """The scripted thrust at ``t`` seconds after the manoeuvre began.
 
     Parameters
     ----------
     plan : IdentPlan
     t : float
-        Time since arming, s.
+        Time since the start, s.
     tau_max : ndarray, shape (4,)
         Actuator limits X, Y, Z (N), N (N m).
 
@@ -145,51 +152,29 @@ def ident_thrust(plan: IdentPlan, t: float, tau_max: np.ndarray) -> np.ndarray:
     return tau
 
 
-class IdentLink:
-    """A link that flies :func:`ident_thrust` while the engine searches (module docstring).
+def ident_step(plan: IdentPlan, t: float) -> tuple[str | None, str]:
+    """Where the sequence is at ``t`` seconds after the start: ``(axis, step)``.
 
-    Parameters
-    ----------
-    link : Link
-        The simulator's (or any) link; everything but ``send_tau`` is its own.
-    plan : IdentPlan
-    tau_max : array_like, shape (4,)
-        The actuator limits the amplitudes are fractions of, N and N m.
-    recorder : object with ``write(kind, t, payload)`` or None
-        Gets a ``thrust`` record ({"tau": [X, Y, Z, N], "source"}) for every command sent.
+    ``axis`` is None in the lead and after the end; ``step`` is "lead", "doublet +0.25"
+    (the amplitude, a fraction of tau_max, with the doublet's sign; "rest" between), "sweep",
+    "rest" or "done".
     """
-
-    def __init__(self, link: Any, plan: IdentPlan, tau_max: Any, recorder: Any = None) -> None:
-        self._link = link
-        self.plan = plan
-        self.tau_max = np.asarray(tau_max, dtype=float)
-        self.recorder = recorder
-        self.engine: Any = None   # set by the runner: the script flies only while it SEARCHes
-        self._t0: float | None = None
-
-    def __getattr__(self, name: str) -> Any:
-        return getattr(self._link, name)
-
-    @property
-    def armed(self) -> bool:
-        return self._link.armed
-
-    def poll(self) -> list:
-        """The link's samples without its sonar frames: the trial flies away from any wall, and
-        a stray fix (clutter read as a wall) would take the engine out of SEARCHING."""
-        return [s for s in self._link.poll() if type(s) is not SonarFrame]
-
-    def arm(self) -> None:
-        self._link.arm()
-        self._t0 = float(self._link.now())
-
-    def send_tau(self, tau: Any) -> None:
-        t = float(self._link.now())
-        mode = getattr(self.engine, "mode", None)
-        if self._link.armed and self._t0 is not None and mode == "SEARCHING":
-            tau, source = ident_thrust(self.plan, t - self._t0, self.tau_max), "ident"
-        else:
-            tau, source = np.asarray(tau, dtype=float), "engine"
-        self._link.send_tau(tau)
-        if self.recorder is not None:
-            self.recorder.write("thrust", t, {"tau": [float(v) for v in tau], "source": source})
+    s = t - plan.lead_s
+    if s < 0.0:
+        return None, "lead"
+    if s >= len(plan.axes) * plan.axis_s:
+        return None, "done"
+    block = int(s // plan.axis_s)
+    axis = plan.axes[block]
+    s -= block * plan.axis_s
+    doublet = 2.0 * (plan.step_s + plan.rest_s)
+    if s < len(plan.amplitudes) * doublet:
+        a = plan.amplitudes[int(s // doublet)]
+        s %= doublet
+        if s < plan.step_s:
+            return axis, f"doublet +{a:g}"
+        if plan.step_s + plan.rest_s <= s < 2.0 * plan.step_s + plan.rest_s:
+            return axis, f"doublet -{a:g}"
+        return axis, "rest"
+    s -= len(plan.amplitudes) * doublet
+    return axis, "sweep" if s < plan.sweep_s else "rest"
