@@ -199,6 +199,20 @@ class ConsoleApp(App):
                 yield SystemCommand(f"step test {key} {sign * size:+g}",
                                     f"hold {STEP_TEST_HOLD_S:g} s and return (SERVOING only)",
                                     lambda k=key, s=sign: main.action_step_test(s, k))
+        yield SystemCommand("Identification manoeuvre",
+                            "IDENT: open-loop thrust doublets and sweeps per axis for sonarservo "
+                            "identify (armed, away from the wall; docs/SCENARIOS.md)",
+                            lambda: self.action_ident("ident"))
+        yield SystemCommand("Stop identification", "end IDENT: back to SEARCHING (station keeping)",
+                            lambda: self.action_ident("ident_stop"))
+
+    def action_ident(self, op: str) -> None:
+        """Start (``ident``) or end (``ident_stop``) the identification manoeuvre; refused
+        in replay (read-only) like every command."""
+        if self.replay is None:
+            self.main_screen.set_message("identification manoeuvre sent..." if op == "ident"
+                                         else "stop identification sent...")
+        self.send_command({"op": op})
 
     async def on_unmount(self) -> None:
         self.commands.close()

@@ -241,6 +241,13 @@ class MainScreen(Screen):
                 a = ack.get("applied") or {}
                 self.set_message(f"step test: {a.get('key')} {a.get('from'):.4g} -> {a.get('to'):.4g} "
                                  f"for {a.get('hold_s'):g} s", True)
+            elif op in ("ident", "ident_stop"):
+                a = ack.get("applied") or {}
+                text = (f"identification manoeuvre: {a.get('duration_s', 0.0):g} s, "
+                        f"{', '.join(a.get('axes') or ())}" if op == "ident" else
+                        f"identification stopped after {a.get('elapsed_s') or 0.0:.0f} s")
+                self.set_message(text, True)
+                self.alert("info", text)
             elif op == "save_defaults":
                 self.set_message(f"defaults saved to {(ack.get('applied') or {}).get('path')}", True)
             elif op in ("record", "record_stop"):

@@ -1009,7 +1009,8 @@ class Engine:
     def ident_status(self) -> dict | None:
         """Telemetry ``ident``: the manoeuvre under way (``active`` True, ``axis``, ``step``,
         ``elapsed_s``, ``total_s``, ``axes``), how the last one ended (``active`` False,
-        ``reason``, ``elapsed_s``, ``total_s``), or None (none since arming)."""
+        ``reason``, ``elapsed_s``, ``total_s``), or None (none since arming: the telemetry
+        then has no ``ident`` key, so its layout is what it was before IDENT)."""
         if self._ident is not None:
             plan, el = self._ident["plan"], self.t - self._ident["t0"]
             axis, step = ident_step(plan, el)
@@ -1292,7 +1293,7 @@ class Engine:
                 truth = self._truth()
             except Exception:
                 truth = None
-        return {
+        tel = {
             "t": self.t, "mode": self.mode, "mode_reason": self.mode_reason, "armed": self.armed,
             "estimate": self._estimate_dict(self.estimate), "fix": self._fix_dict(self.last_fix),
             "setpoint": self.follower.setpoint.as_dict(), "gains": self.follower.gains.as_dict(),
@@ -1308,8 +1309,11 @@ class Engine:
             "truth": truth, "consistency": {k: (_f(v) if isinstance(v, float) else v)
                                             for k, v in self.consistency.summary().items()},
             "situation": self.situation(), "tuning": self.tuning.telemetry(),
-            "ident": self.ident_status(),
         }
+        ident = self.ident_status()
+        if ident is not None:   # only once a manoeuvre was started since arming
+            tel["ident"] = ident
+        return tel
 
     def situation(self) -> dict:
         """What the mode logic sees (telemetry ``situation``): the visible end and an inner

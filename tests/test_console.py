@@ -297,6 +297,34 @@ async def test_step_key_starts_a_step_test_on_the_core(core):
 
 
 @run_async
+async def test_palette_flies_and_stops_the_identification_manoeuvre(core):
+    from console.widgets.panels import IDENT_PROGRESS_STYLE, MODE_STYLES, ModeBar
+    app = _app(core.address)
+    main = app.main_screen
+    entries = {c.title: c for c in app.get_system_commands(main)}
+    async with app.run_test(size=SIZE) as pilot:
+        assert await _until(pilot, lambda: main.core_state == "ok")
+        if not main.telemetry["armed"]:
+            await press(pilot, "a")
+        assert await _until(pilot, lambda: main.telemetry["mode"] == "SERVOING", 30)
+        entries["Identification manoeuvre"].callback()
+        assert await _until(pilot, lambda: (main.last_ack or {}).get("op") == "ident")
+        assert main.last_ack["ok"] and "identification manoeuvre: 485 s" in main.message.plain
+        bar = app.query_one(ModeBar)
+        assert await _until(pilot, lambda: bar.text.plain.startswith(" IDENT  lead "), 3), bar.text.plain
+        spans = {bar.text.plain[sp.start:sp.end].strip(): str(sp.style) for sp in bar.text.spans}
+        assert spans["IDENT"] == MODE_STYLES["IDENT"]
+        assert any(k.startswith("lead ") and k.endswith("/485 s") and v == IDENT_PROGRESS_STYLE
+                   for k, v in spans.items()), spans
+        entries["Stop identification"].callback()   # (still in its lead: zero thrust so far)
+        assert await _until(pilot, lambda: (main.last_ack or {}).get("op") == "ident_stop")
+        assert main.last_ack["ok"] and "identification stopped after" in main.message.plain
+        assert await _until(pilot, lambda: main.telemetry["mode"] == "SERVOING", 10)
+        assert main.telemetry["ident"]["reason"] == "identification stopped by operator"
+        await app.action_quit()
+
+
+@run_async
 async def test_core_lost_is_shown_and_a_restarted_core_is_picked_up(tmp_path):
     address = f"tcp://127.0.0.1:{free_port_pair()}"
     proc, _ = _start(tmp_path, address, "first")

@@ -135,7 +135,7 @@ def test_refused_when_disarmed_in_failsafe_and_too_near():
     assert eng.mode == "TOO NEAR"
     ack = eng.command({"op": "ident"})
     assert not ack["ok"] and "TOO NEAR" in ack["error"] and eng.mode == "TOO NEAR"
-    assert eng.telemetry()["ident"] is None
+    assert "ident" not in eng.telemetry()
     assert not any(r[2] == IDENT for r in log.modes)
 
 
@@ -150,11 +150,11 @@ def test_a_bad_plan_is_refused_naming_the_key_with_nothing_applied():
         ack = eng.command({"op": "ident", "plan": plan})
         assert not ack["ok"] and ack["error"].startswith(f"plan: {key}") or \
             (key == "plan" and ack["error"].startswith("plan: plan:")), (plan, ack)
-        assert (eng.mode, eng.mode_reason, len(log.modes)) == before and eng.telemetry()["ident"] is None
+        assert (eng.mode, eng.mode_reason, len(log.modes)) == before and "ident" not in eng.telemetry()
     ack = eng.command({"op": "ident", "step_s": 2.0})     # overrides belong in "plan"
     assert not ack["ok"] and ack["error"].startswith("step_s:") and eng.mode == "SEARCHING"
     run_lockstep(eng, link, 0.5)
-    assert eng.mode == "SEARCHING" and eng.telemetry()["ident"] is None
+    assert eng.mode == "SEARCHING" and "ident" not in eng.telemetry()
 
 
 def _in_ident(seconds: float = 1.0, link_wrap=None):
@@ -184,9 +184,9 @@ def test_disarm_in_ident_is_zero_thrust_and_arming_resets_it():
     run_lockstep(eng, link, 1.0, watch)
     assert eng.mode == "DISARMED" and all(not tau.any() for _, _, tau in watch.ticks)
     assert log.modes[-1][1:] == (IDENT, "DISARMED", "disarmed by operator")
-    assert eng.command({"op": "arm"})["ok"] and eng.telemetry()["ident"] is None
+    assert eng.command({"op": "arm"})["ok"] and "ident" not in eng.telemetry()
     run_lockstep(eng, link, 1.0)
-    assert eng.mode == "SEARCHING" and eng.telemetry()["ident"] is None
+    assert eng.mode == "SEARCHING" and "ident" not in eng.telemetry()
 
 
 def test_ident_stop_and_a_stale_dvl_end_it_as_in_every_mode():

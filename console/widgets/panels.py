@@ -85,7 +85,9 @@ MODE_STYLES = {"DISARMED": "black on grey70", "SEARCHING": "black on yellow",
                "SERVOING": "black on green", "CORNER": "black on cyan",
                "WALL END": "bold black on orange1", "TOO NEAR": "bold white on dark_orange3",
                "LOST WALL": "bold black on dark_orange", "FAILSAFE": "bold white on red",
-               "CORE LOST": "bold white on red"}
+               "IDENT": "black on orchid", "CORE LOST": "bold white on red"}
+#: IDENT's progress next to its badge (axis, step, elapsed / total s)
+IDENT_PROGRESS_STYLE = "black on plum2"
 #: LOST WALL once the alarm is up (``situation.lost_level``, after ``lost_hold_s``)
 LOST_ALARM_STYLE = "bold white on red3"
 #: modes an operator must act on: the reason is shown in the badge's colour too
@@ -109,10 +111,12 @@ class ModeBar(TelemetryPanel):
     The modes an operator must act on (WALL END, TOO NEAR, LOST WALL, FAILSAFE) stand out:
     a bold badge on orange to red and the reason in its colour. In LOST WALL the bar counts
     towards FAILSAFE from the telemetry's ``situation`` ("lost 12.0 s, FAILSAFE (zero) at
-    30 s"), red once the alarm is up. It is one row: on a narrow screen the core address goes
-    first, then the fix counts shorten ("fixes 50 ok/0 rej"), then go (for a long reason: the
-    reason matters more), the LOST WALL count shortens ("12/30 s"), and a reason that still
-    does not fit is cut with an ellipsis.
+    30 s"), red once the alarm is up. In IDENT (the identification manoeuvre) it shows the
+    progress from the telemetry's ``ident`` ("surge doublet +0.25 123/485 s"). It is one row:
+    on a narrow screen the core address goes first, then the fix counts shorten ("fixes 50
+    ok/0 rej"), then go (for a long reason: the reason matters more), the LOST WALL count or
+    the IDENT progress shortens ("12/30 s", "123/485 s"), and a reason that still does not fit
+    is cut with an ellipsis.
     """
 
     #: "connecting", "ok" or "lost"
@@ -161,6 +165,16 @@ class ModeBar(TelemetryPanel):
                 f" {alarm}{lost:.0f}/{fs:g} s ")
 
     @staticmethod
+    def _ident_progress(tel: dict) -> tuple[str, str]:
+        """In IDENT: (long, short) progress from ``ident``, else ("", "")."""
+        idn = tel.get("ident") or {}
+        el, total = idn.get("elapsed_s"), idn.get("total_s")
+        if tel.get("mode") != "IDENT" or not idn.get("active") or el is None or total is None:
+            return "", ""
+        where = " ".join(str(p) for p in (idn.get("axis"), idn.get("step")) if p)
+        return f" {where} {el:.0f}/{total:g} s ", f" {el:.0f}/{total:g} s "
+
+    @staticmethod
     def _status(tel: dict, address: str, width: int) -> Text:
         mode = tel.get("mode", "?")
         est = tel.get("estimate") or {}
@@ -170,6 +184,9 @@ class ModeBar(TelemetryPanel):
         head = cell_len(f" {mode}   ") + cell_len(f"\u2502 {armed}") + cell_len(times)
         reason = str(tel.get("mode_reason", ""))
         count_long, count_short = ModeBar._lost_count(tel)
+        count_style = "bold black on dark_orange"
+        if mode == "IDENT":
+            (count_long, count_short), count_style = ModeBar._ident_progress(tel), IDENT_PROGRESS_STYLE
         long_fixes, short_fixes = f" \u2502 fixes {ok} ok / {rej} rejected", f" \u2502 fixes {ok} ok/{rej} rej"
         for core, fixes, count in ((f" \u2502 core {address}", long_fixes, count_long), ("", long_fixes, count_long),
                                    ("", short_fixes, count_long), ("", "", count_long), ("", "", count_short)):
@@ -182,7 +199,7 @@ class ModeBar(TelemetryPanel):
         t = Text()
         t.append(f" {mode} ", style=LOST_ALARM_STYLE if alarm else MODE_STYLES.get(mode, "reverse"))
         if count:
-            t.append(count, style=LOST_ALARM_STYLE if alarm else "bold black on dark_orange")
+            t.append(count, style=LOST_ALARM_STYLE if alarm else count_style)
         t.append(f" {reason} ", style="bold red" if alarm else ACT_MODES.get(mode, "bold"))
         t.append("\u2502 ")
         t.append(armed, style="bold green" if tel.get("armed") else "grey70")
