@@ -112,6 +112,35 @@ def parse_ident(table: Any) -> IdentPlan:
     )
 
 
+def _where(plan: IdentPlan, t: float) -> tuple[str | None, str, float, float]:
+    """Where the sequence is at ``t`` seconds after the start, the one reading of the plan that
+    :func:`ident_thrust` and :func:`ident_step` share: ``(axis, part, a, s)``.
+
+    ``part`` is "lead", "+" or "-" (a doublet's step, amplitude ``a`` as a fraction of
+    tau_max), "rest", "sweep" (``s`` s into the chirp) or "done"; ``axis`` is None in the lead
+    and after the end.
+    """
+    s = t - plan.lead_s
+    if s < 0.0:
+        return None, "lead", 0.0, 0.0
+    if s >= len(plan.axes) * plan.axis_s:
+        return None, "done", 0.0, 0.0
+    block = int(s // plan.axis_s)
+    axis = plan.axes[block]
+    s -= block * plan.axis_s
+    doublet = 2.0 * (plan.step_s + plan.rest_s)
+    if s < len(plan.amplitudes) * doublet:
+        a = plan.amplitudes[int(s // doublet)]
+        s %= doublet
+        if s < plan.step_s:
+            return axis, "+", a, 0.0
+        if plan.step_s + plan.rest_s <= s < 2.0 * plan.step_s + plan.rest_s:
+            return axis, "-", a, 0.0
+        return axis, "rest", a, 0.0
+    s -= len(plan.amplitudes) * doublet
+    return (axis, "sweep", 0.0, s) if s < plan.sweep_s else (axis, "rest", 0.0, 0.0)
+
+
 def ident_thrust(plan: IdentPlan, t: float, tau_max: np.ndarray) -> np.ndarray:
     """The scripted thrust at ``t`` seconds after the manoeuvre began.
 
@@ -126,26 +155,16 @@ def ident_thrust(plan: IdentPlan, t: float, tau_max: np.ndarray) -> np.ndarray:
     Returns
     -------
     ndarray, shape (4,)
-        [X, Y, Z, N]; zero before ``lead_s`` and after the sequence.
+        [X, Y, Z, N]; zero before ``lead_s``, in the rests and after the sequence.
     """
     tau = np.zeros(4)
-    s = t - plan.lead_s
-    if s < 0.0 or s >= len(plan.axes) * plan.axis_s:
+    axis, part, a, s = _where(plan, t)
+    if axis is None:
         return tau
-    block = int(s // plan.axis_s)
-    i = AXES[plan.axes[block]]
-    s -= block * plan.axis_s
-    doublet = 2.0 * (plan.step_s + plan.rest_s)
-    if s < len(plan.amplitudes) * doublet:
-        a = plan.amplitudes[int(s // doublet)]
-        s %= doublet
-        if s < plan.step_s:
-            tau[i] = a * tau_max[i]
-        elif plan.step_s + plan.rest_s <= s < 2.0 * plan.step_s + plan.rest_s:
-            tau[i] = -a * tau_max[i]
-        return tau
-    s -= len(plan.amplitudes) * doublet
-    if s < plan.sweep_s:
+    i = AXES[axis]
+    if part in ("+", "-"):
+        tau[i] = (a if part == "+" else -a) * tau_max[i]
+    elif part == "sweep":
         f0, f1 = plan.sweep_hz
         phase = 2.0 * math.pi * (f0 * s + (f1 - f0) * s * s / (2.0 * plan.sweep_s))
         tau[i] = plan.sweep_amplitude * tau_max[i] * math.sin(phase)
@@ -159,22 +178,5 @@ def ident_step(plan: IdentPlan, t: float) -> tuple[str | None, str]:
     (the amplitude, a fraction of tau_max, with the doublet's sign; "rest" between), "sweep",
     "rest" or "done".
     """
-    s = t - plan.lead_s
-    if s < 0.0:
-        return None, "lead"
-    if s >= len(plan.axes) * plan.axis_s:
-        return None, "done"
-    block = int(s // plan.axis_s)
-    axis = plan.axes[block]
-    s -= block * plan.axis_s
-    doublet = 2.0 * (plan.step_s + plan.rest_s)
-    if s < len(plan.amplitudes) * doublet:
-        a = plan.amplitudes[int(s // doublet)]
-        s %= doublet
-        if s < plan.step_s:
-            return axis, f"doublet +{a:g}"
-        if plan.step_s + plan.rest_s <= s < 2.0 * plan.step_s + plan.rest_s:
-            return axis, f"doublet -{a:g}"
-        return axis, "rest"
-    s -= len(plan.amplitudes) * doublet
-    return axis, "sweep" if s < plan.sweep_s else "rest"
+    axis, part, a, _ = _where(plan, t)
+    return axis, (f"doublet {part}{a:g}" if part in ("+", "-") else part)
