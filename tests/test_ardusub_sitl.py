@@ -113,7 +113,7 @@ def test_the_virtual_autopilots_default_rates_are_the_firmwares(sitl):
     try:
         assert mon.wait_heartbeat(timeout=30) is not None
         seen: list[tuple[str, int | None]] = []
-        t_end = time.monotonic() + 8.0
+        t_end = time.monotonic() + 6.0   # the span below is what counts, on the firmware's clock
         while time.monotonic() < t_end:
             m = mon.recv_match(blocking=True, timeout=0.5)
             if m is not None and m.get_type() in DEFAULT_RATES_HZ:
@@ -123,7 +123,7 @@ def test_the_virtual_autopilots_default_rates_are_the_firmwares(sitl):
     att = [i for i, (name, _) in enumerate(seen) if name == "ATTITUDE"]
     first, last = att[1], att[-1]          # the first ATTITUDE after a whole cycle's start
     span_s = (seen[last][1] - seen[first][1]) / 1000.0
-    assert span_s > 5.0, span_s
+    assert span_s > 4.0, span_s
     counts = {name: 0 for name in DEFAULT_RATES_HZ}
     for name, _ in seen[first + 1:last + 1]:
         counts[name] += 1

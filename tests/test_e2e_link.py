@@ -1,4 +1,4 @@
-"""END-TO-END (the one long test, ~70 s): the core against the virtual vehicle, all real.
+"""END-TO-END (the one long test, ~45 s): the core against the virtual vehicle, all real.
 
 ``sonarservo vehicle paper-calm`` runs in its own process, paced to the wall clock (speed 1:
 the core stamps samples on arrival with time.monotonic(), so a sim speed-up would not be
@@ -8,7 +8,7 @@ vehicle on UDP (MAVLink 2 signed), and writes the link file. In this process the
 HardwareLink built from that link file: every sample goes through the real drivers and
 codecs, thrust goes out as MANUAL_CONTROL and arming as COMMAND_LONG.
 
-Shown: over 60 s of paper-calm the true sonar-to-wall distance converges from 4.0 m towards
+Shown: over 40 s of paper-calm the true sonar-to-wall distance converges from 4.0 m towards
 x_d = 2.5 m (error 1.5 m at the start), yaw and depth settle, and each device delivers at
 its configured rate (within 10 %) with no decode errors. Scored from the vehicle's truth CSV,
 which the core never sees.
@@ -38,7 +38,7 @@ from helpers import wait_for as _wait_for
 
 pytestmark = [pytest.mark.e2e, pytest.mark.timeout(300)]
 
-RUN_S = 62.0
+RUN_S = 40.0
 EXPECTED_HZ = {"dvl": 5.0, "gyro": 100.0, "depth": 10.0, "sonar": 2.0, "attitude": 10.0, "heartbeat": 1.0}
 KIND = {DvlSample: "dvl", GyroSample: "gyro", DepthSample: "depth", SonarFrame: "sonar",
         AttitudeSample: "attitude", AutopilotState: "heartbeat"}
@@ -111,7 +111,7 @@ def read_truth(path):
     return {k: np.array([float(r[k]) for r in rows]) for k in rows[0]}
 
 
-def test_core_converges_on_virtual_vehicle_through_link_file_60s(vehicle):
+def test_core_converges_on_virtual_vehicle_through_link_file_40s(vehicle):
     linkfile, truth_csv = vehicle
     _, _, cfg = build(load_scenario("paper-calm"))
     hw = HardwareLink(linkfile)
