@@ -38,10 +38,10 @@ LOST WALL  armed, no accepted fix for ``lost_wall_timeout_s``: same station keep
            next accepted fix. After ``lost_hold_s`` (10 s) an alarm; after
            ``lost_failsafe_s`` (30 s) FAILSAFE with ``failsafe_action``.
 IDENT      the identification manoeuvre (:mod:`core.manoeuvre`, for ``sonarservo identify``):
-           ``{"op": "ident"}`` (optional ``"plan"`` overrides of its defaults) starts it from
-           SEARCHING, SERVOING, WALL END or LOST WALL, armed; the thrust is the plan's open-loop
-           script at the time since the start (no feedback at all; fixes are still fused but
-           change no mode). Back to SEARCHING (station keeping) when the plan is complete,
+           ``{"op": "ident"}`` (``EngineConfig.ident``, the command's ``"plan"`` overrides on
+           top) starts it from SEARCHING, SERVOING, WALL END or LOST WALL, armed; the thrust
+           is the plan's open-loop script at the time since the start (no feedback at all;
+           fixes are still fused but change no mode). Back to SEARCHING (station keeping) when the plan is complete,
            on ``ident_stop``, or when an accepted fix or the estimate puts the wall nearer
            than ``min_standoff_m`` + ``IDENT_CLEARANCE_M`` (0.5 m). Refused in DISARMED,
            FAILSAFE, TOO NEAR and CORNER; a stale navigation, a link down, ``stop`` and
@@ -92,7 +92,7 @@ from core.fossen import SONAR_LEVER_ARM, wrap
 from core.fusion import ConsistencyMonitor, Estimate, WallEstimator, distance_rate
 from core.validate import ParameterError, choice
 from core.link import Link
-from core.manoeuvre import ident_step, ident_thrust, parse_ident
+from core.manoeuvre import IdentPlan, ident_step, ident_thrust, parse_ident
 from core.messages import (AttitudeSample, AutopilotState, AutopilotText, DepthSample, DvlSample,
                            GyroSample, SonarFrame, WallStatus)
 from core.recorder import jsonable
@@ -169,6 +169,10 @@ class EngineConfig:
     model : NominalModel or None
         The controller's nominal model; None = the reference figures (docs/VEHICLE.md §2).
     lever_arm : (3,) sonar position from CO, m.
+    ident : IdentPlan
+        The identification manoeuvre ``{"op": "ident"}`` flies (the command's ``plan``
+        overrides go on top of it); default :data:`core.manoeuvre.IDENT_DEFAULTS`. A
+        scenario's ``[ident]`` or a link file's ``[ident]`` sets it (sized for the tank).
     """
 
     control_rate_hz: float = 50.0
@@ -189,6 +193,7 @@ class EngineConfig:
     detector: DetectorConfig = field(default_factory=DetectorConfig)
     model: NominalModel | None = None
     lever_arm: tuple[float, float, float] = SONAR_LEVER_ARM
+    ident: IdentPlan = field(default_factory=IdentPlan)
 
     def __post_init__(self) -> None:
         s = object.__setattr__
@@ -198,7 +203,8 @@ class EngineConfig:
         s(self, "link_down_timeout_s", _bounded("link_down_timeout_s", self.link_down_timeout_s, 0.0, 600.0, unit="s"))
         s(self, "search_yaw_rate_deg_s", _bounded("search_yaw_rate_deg_s", self.search_yaw_rate_deg_s, -30.0, 30.0, unit="deg/s"))
         s(self, "saturation_alert_s", _bounded("saturation_alert_s", self.saturation_alert_s, 0.0, 600.0, unit="s"))
-        for name, typ in (("setpoint", Setpoint), ("gains", Gains), ("detector", DetectorConfig)):
+        for name, typ in (("setpoint", Setpoint), ("gains", Gains), ("detector", DetectorConfig),
+                          ("ident", IdentPlan)):
             if not isinstance(getattr(self, name), typ):
                 raise ValueError(f"{name}: expected a {typ.__name__}, got {type(getattr(self, name)).__name__}")
         s(self, "wall_end_lookahead_m", _bounded("wall_end_lookahead_m", self.wall_end_lookahead_m, 0.0, 20.0, True, "m"))
@@ -991,8 +997,12 @@ class Engine:
             reason = why.get(self.mode) or (why[DISARMED] if not self.link.armed
                                              else f"not from {self.mode}")
             return {"ok": False, "op": "ident", "error": f"identification manoeuvre refused: {reason}"}
-        try:
-            plan = parse_ident(cmd.get("plan", {}))
+        over = cmd.get("plan", {})
+        if not isinstance(over, dict):
+            return {"ok": False, "op": "ident", "error": f"plan: {over!r} must be a table of "
+                                                         f"overrides of the configured plan"}
+        try:  # the configured plan (EngineConfig.ident), the command's overrides on top
+            plan = parse_ident({**self.config.ident.as_dict(), **over})
         except ValueError as exc:
             return {"ok": False, "op": "ident", "error": f"plan: {exc}"}
         near = self._ident_wall(self.estimate, self.t - self.config.lost_wall_timeout_s)
@@ -1086,8 +1096,8 @@ class Engine:
         ``stop``, ``revert`` (setpoint, gains, detector back to the defaults), and
         ``save_defaults`` with ``path`` (writes them as TOML; they become the defaults).
         ``{"op": "step", "key": K, "size": S, "hold_s": H}``: a step test (:mod:`core.tuning`).
-        ``{"op": "ident"}`` (optionally ``"plan": {...}``, overrides of
-        :data:`core.manoeuvre.IDENT_DEFAULTS`) starts the identification manoeuvre (IDENT),
+        ``{"op": "ident"}`` (optionally ``"plan": {...}``, overrides of the configured plan,
+        ``EngineConfig.ident``) starts the identification manoeuvre (IDENT),
         ``{"op": "ident_stop"}`` ends it.
         """
         ack = self._command(cmd)

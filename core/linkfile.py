@@ -12,6 +12,9 @@ polled and reports no health)::
                  N_full, signing_key_file, manual_hz, ack_timeout_s, loop_timeout_s, rho, p_atm_bar,
                  mode
                  (set by DO_SET_MODE before arming unless already; "" = leave it)
+    [ident]      the identification manoeuvre this vehicle flies in its tank (IDENT): axes,
+                 amplitudes, step_s, rest_s, sweep_s, sweep_hz, sweep_amplitude, lead_s
+                 (core.manoeuvre; optional, default its IDENT_DEFAULTS)
 
 Angles at this edge are degrees (``_deg``), everything else SI. Relative paths
 (``signing_key_file``, the GLF ``path``) are taken from the link file's folder. Errors name
@@ -31,6 +34,7 @@ from core.drivers import STALE_S_MAX
 from core.drivers.dvl import FORMATS
 from core.drivers.serial_port import BAUD_MAX, BAUD_MIN
 from core.drivers.sonar import RATES_HZ
+from core.manoeuvre import IdentPlan, parse_ident
 from core.validate import ParameterError, bounded, choice, flag, integer, number, text
 
 
@@ -217,6 +221,8 @@ class LinkFile:
     depth: DepthConfig | None = None
     sonar: SonarConfig | None = None
     path: Path | None = None
+    #: the ``[ident]`` table: the identification manoeuvre sized for this vehicle and tank
+    ident: IdentPlan | None = None
 
     def devices(self) -> list[str]:
         return [k for k in TABLES if getattr(self, k) is not None]
@@ -255,11 +261,16 @@ def parse_linkfile(text: str, where: str = "<link file>", base: Path | None = No
     except tomllib.TOMLDecodeError as e:
         raise LinkFileError(f"{where}: not valid TOML: {e}") from None
     for k in doc:
-        if k not in TABLES:
-            raise LinkFileError(f"{where}: unknown table [{k}] (expected: {', '.join(TABLES)})")
+        if k not in TABLES and k != "ident":
+            raise LinkFileError(f"{where}: unknown table [{k}] (expected: {', '.join(TABLES)}, ident)")
     if "autopilot" not in doc:
         raise LinkFileError(f"{where}: [autopilot] table missing (required: thrusters and arming)")
     cfgs = {k: _build(cls, k, doc[k], where) for k, cls in TABLES.items() if k in doc}
+    if "ident" in doc:
+        try:
+            cfgs["ident"] = parse_ident(doc["ident"])
+        except ValueError as e:
+            raise LinkFileError(f"{where}: [ident] {e}") from None
     base = base or Path(".")
     ap = cfgs["autopilot"]
     if ap.signing_key_file:
@@ -312,4 +323,9 @@ def dump_linkfile(lf: LinkFile) -> str:
         out.append(f"\n[{table}]")
         for f in dataclasses.fields(cfg):
             out.append(f"{f.name} = {_toml_value(getattr(cfg, f.name))}")
+    if lf.ident is not None:
+        out.append("\n[ident]")
+        for k, v in lf.ident.as_dict().items():
+            out.append(f"{k} = " + (f"[{', '.join(_toml_value(x) for x in v)}]" if isinstance(v, list)
+                                    else _toml_value(v)))
     return "\n".join(out) + "\n"

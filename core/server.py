@@ -93,7 +93,10 @@ def hardware_parts(link_file: str) -> CoreParts:
     """The parts of a core on real hardware, from a link file (:mod:`core.linkfile`)."""
     from core.engine import EngineConfig
     from core.hwlink import HardwareLink
-    return CoreParts(HardwareLink(link_file), EngineConfig(), f"link {link_file}")
+    link = HardwareLink(link_file)
+    ident = link.linkfile.ident   # the link file's [ident]: the manoeuvre sized for the tank
+    return CoreParts(link, EngineConfig(**({"ident": ident} if ident is not None else {})),
+                     f"link {link_file}")
 
 
 def make_engine(parts: CoreParts, defaults_file: Path | None, recorder: Any = None,

@@ -611,5 +611,6 @@ def build(sc: Scenario, seed: int | None = None):
     if sc.model_error > 0:
         nominal = nominal.perturbed(sc.model_error, np.random.default_rng(ss_model))
     cfg = EngineConfig(setpoint=sc.setpoint, gains=sc.gains, model=nominal,
-                       detector=DetectorConfig(min_range_m=0.8), **sc.modes)
+                       detector=DetectorConfig(min_range_m=0.8), **sc.modes,
+                       **({"ident": sc.ident} if sc.ident is not None else {}))
     return simulator, link, cfg

@@ -146,10 +146,9 @@ def test_a_bad_plan_is_refused_naming_the_key_with_nothing_applied():
     before = (eng.mode, eng.mode_reason, len(log.modes))
     for plan, key in (({"step_s": -1.0}, "step_s"), ({"amplitudes": [0.2, 1.5]}, "amplitudes[1]"),
                       ({"axes": ["surge", "roll"]}, "axes"), ({"stepp_s": 2.0}, "stepp_s"),
-                      ({"sweep_hz": [0.4, 0.1]}, "sweep_hz[1]"), ("fast", "plan")):
+                      ({"sweep_hz": [0.4, 0.1]}, "sweep_hz[1]"), ("fast", "'fast' must be a table")):
         ack = eng.command({"op": "ident", "plan": plan})
-        assert not ack["ok"] and ack["error"].startswith(f"plan: {key}") or \
-            (key == "plan" and ack["error"].startswith("plan: plan:")), (plan, ack)
+        assert not ack["ok"] and ack["error"].startswith(f"plan: {key}"), (plan, ack)
         assert (eng.mode, eng.mode_reason, len(log.modes)) == before and "ident" not in eng.telemetry()
     ack = eng.command({"op": "ident", "step_s": 2.0})     # overrides belong in "plan"
     assert not ack["ok"] and ack["error"].startswith("step_s:") and eng.mode == "SEARCHING"
@@ -215,3 +214,25 @@ def test_ident_stop_and_a_stale_dvl_end_it_as_in_every_mode():
     assert fs[2].startswith("navigation stale: dvl") and 3.0 + eng.config.nav_stale_timeout_s - 0.5 < fs[0] <= 4.1
     assert all(not tau.any() for t, md, tau in watch.ticks if md == "FAILSAFE")
     assert log.modes[-1][1] == IDENT and math.isclose(log.modes[-1][0], fs[0])
+
+
+def test_the_configured_plan_is_flown_and_a_commands_overrides_go_on_top_of_it():
+    """EngineConfig.ident (a scenario's or a link file's [ident], sized for the tank) is what a
+    bare ``ident`` flies (the console's palette sends no plan); ``plan`` changes only its keys."""
+    text = PAPER_CALM + ('\n[ident]\naxes = ["yaw"]\namplitudes = [0.2]\nstep_s = 3.0\n'
+                         'rest_s = 2.0\nsweep_s = 6.0\nlead_s = 1.0\n')
+    simulator, link, eng, log = _engine(text)
+    assert eng.config.ident == parse_ident({"axes": ["yaw"], "amplitudes": [0.2], "step_s": 3.0,
+                                            "rest_s": 2.0, "sweep_s": 6.0, "lead_s": 1.0})
+    assert eng.command({"op": "arm"})["ok"]
+    ack = eng.command({"op": "ident"})
+    assert ack["ok"] and ack["applied"]["axes"] == ["yaw"] and ack["applied"]["step_s"] == 3.0
+    assert ack["applied"]["duration_s"] == 1.0 + 2 * (3.0 + 2.0) + 6.0 + 2.0 == 19.0
+    assert eng.command({"op": "ident_stop"})["ok"]
+    ack = eng.command({"op": "ident", "plan": {"step_s": 1.0}})
+    assert ack["ok"] and ack["applied"]["axes"] == ["yaw"] and ack["applied"]["step_s"] == 1.0
+    assert ack["applied"]["amplitudes"] == [0.2] and ack["applied"]["duration_s"] == 15.0
+    assert eng.command({"op": "ident_stop"})["ok"]
+    ack = eng.command({"op": "ident", "plan": ["step_s", 1.0]})
+    assert not ack["ok"] and ack["error"].startswith("plan: ['step_s', 1.0] must be a table") \
+        and eng.mode == "SEARCHING"

@@ -141,3 +141,22 @@ def test_glf_source_needs_existing_path(tmp_path):
         load_linkfile(write(tmp_path, text))
     with pytest.raises(LinkFileError, match=r"\[sonar\] path: .*log.glf does not exist"):
         load_linkfile(write(tmp_path, text + 'path = "log.glf"\n'))
+
+
+def test_ident_table_sizes_the_manoeuvre_the_hardware_core_flies(tmp_path):
+    """[ident]: the identification manoeuvre for this vehicle and tank (core.manoeuvre); it
+    round-trips, a bad value names the table and key, and the hardware core's engine flies it."""
+    from core.engine import EngineConfig
+    from core.manoeuvre import parse_ident
+    from core.recording import codec
+    text = NESSIE + '\n[ident]\naxes = ["surge", "yaw"]\namplitudes = [0.1, 0.2]\nstep_s = 4.0\n'
+    lf = load_linkfile(write(tmp_path, text))
+    want = parse_ident({"axes": ["surge", "yaw"], "amplitudes": [0.1, 0.2], "step_s": 4.0})
+    assert lf.ident == want and lf.devices() == ["dvl", "gyro", "depth", "sonar", "autopilot"]
+    assert parse_linkfile(dump_linkfile(lf)).ident == want
+    assert load_linkfile(write(tmp_path, NESSIE)).ident is None
+    p = write(tmp_path, text.replace("step_s = 4.0", 'step_s = "abc"'))
+    with pytest.raises(LinkFileError, match=re.escape(str(p)) + r": \[ident\] step_s: 'abc' is not a number"):
+        load_linkfile(p)
+    cfg = EngineConfig(ident=lf.ident)   # what core.server.hardware_parts builds from it
+    assert codec.config_from_json(codec.config_to_json(cfg)) == cfg   # and a recording keeps it

@@ -123,6 +123,9 @@ def config_from_json(d: dict) -> Any:
     kw["detector"] = DetectorConfig(**det)
     kw["model"] = None if kw.get("model") is None else NominalModel.from_params(kw["model"])
     kw["lever_arm"] = tuple(float(a) for a in kw["lever_arm"])
+    if isinstance(kw.get("ident"), dict):   # recordings from before it have none: the default
+        from core.manoeuvre import parse_ident
+        kw["ident"] = parse_ident(kw["ident"])
     known = set(EngineConfig.__dataclass_fields__)
     return EngineConfig(**{k: v for k, v in kw.items() if k in known})
 

@@ -183,8 +183,8 @@ def _run(scenario: Any, seed: int | None, duration: float | None, record: str | 
     ack = engine.command({"op": "arm"})
     if not ack.get("ok"):
         raise RuntimeError(f"could not arm the simulated vehicle: {ack}")
-    if sc.ident is not None:  # an identification trial: the engine's IDENT flies the plan
-        ack = engine.command({"op": "ident", "plan": sc.ident.as_dict()})
+    if sc.ident is not None:  # an identification trial: IDENT flies the plan (cfg.ident)
+        ack = engine.command({"op": "ident"})
         if not ack.get("ok"):
             raise RuntimeError(f"the identification manoeuvre was refused: {ack.get('error')}")
     n = int(round(dur * cfg.control_rate_hz))
