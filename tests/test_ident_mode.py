@@ -236,3 +236,36 @@ def test_the_configured_plan_is_flown_and_a_commands_overrides_go_on_top_of_it()
     ack = eng.command({"op": "ident", "plan": ["step_s", 1.0]})
     assert not ack["ok"] and ack["error"].startswith("plan: ['step_s', 1.0] must be a table") \
         and eng.mode == "SEARCHING"
+
+
+def test_a_replay_shows_the_progress_the_live_engine_showed(tmp_path):
+    """The recording keeps the ident command's ack (the plan flown), so a replay's telemetry
+    ``ident`` is the live engine's at every tick in IDENT."""
+    from core.recording.player import RecordingPlayer
+    from core.recording.writer import McapRecorder
+    simulator, link, cfg = build(parse_scenario(IDENT_SCENARIO, "ident-test", "test"), 1)
+    path = tmp_path / "ident.mcap"
+    rec = McapRecorder(path, frame_every=0, lossless=True)
+    eng = Engine(rec.tap(link), cfg, recorder=rec)
+    rec.attach(eng, {"scenario": "ident-test", "seed": 1})
+    assert eng.command({"op": "arm"})["ok"] and eng.command({"op": "ident", "plan": PLAN})["ok"]
+    live = {}
+
+    def on_tick(e):
+        if e.mode == IDENT:
+            live[round(e.t, 6)] = e.telemetry()["ident"]
+
+    run_lockstep(eng, eng.link, 25.0, on_tick)
+    rec.close()
+    player = RecordingPlayer(path)
+    seen = 0
+    for t, want in live.items():
+        got = player.telemetry(t)
+        if got["mode"] != IDENT or abs(got["t"] - t) > 1e-6:
+            continue
+        seen += 1
+        assert {k: got["ident"][k] for k in ("axis", "step", "total_s", "axes")} == \
+            {k: want[k] for k in ("axis", "step", "total_s", "axes")}, t
+        assert got["ident"]["elapsed_s"] == pytest.approx(want["elapsed_s"], abs=1e-6)
+    assert seen > 0.9 * len(live) > 1000
+    assert player.telemetry(player.end_s)["ident"] is None    # back in SEARCHING

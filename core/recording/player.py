@@ -23,7 +23,8 @@ live console received it then. Built from the recording, per telemetry key:
 * ``fix, frame_id, fixes_accepted, fixes_rejected``: the fixes up to then; ``truth``: the
   simulator's truth of the last frame (x, psi only); ``links``: the last recorded link health
   (recorded when a flag changes); ``alerts``: the last 50 alerts; ``tuning``: the closed
-  segments and the last step record (the open segment is not recorded).
+  segments and the last step record (the open segment is not recorded); ``ident``: in IDENT,
+  its progress from the plan in the ``ident`` command's ack (None otherwise).
 * not recorded, so None: ``loop``, ``consistency``, ``situation``, ``tau_i``.
 """
 from __future__ import annotations
@@ -157,6 +158,7 @@ class RecordingPlayer:
         segments: list[tuple[float, dict]] = []
         steps: list[tuple[float, dict]] = []
         health: list[tuple[float, dict]] = []
+        idents: list[tuple[float, Any]] = []   # (start, IdentPlan) of each IDENT flown
         frames: list[_Frame] = []
         png: bytes | None = None
         poll_t = -math.inf
@@ -200,6 +202,12 @@ class RecordingPlayer:
                 steps.append((t, d))
             elif topic == S.HEALTH_TOPIC:
                 health.append((t, d))
+            elif topic == f"{S.JOURNAL}/command":
+                ack = d.get("ack") or {}
+                if ack.get("op") == "ident" and ack.get("ok"):   # the plan it flies, from its ack
+                    from core.manoeuvre import IDENT_DEFAULTS, parse_ident
+                    applied = ack.get("applied") or {}
+                    idents.append((t, parse_ident({k: v for k, v in applied.items() if k in IDENT_DEFAULTS})))
         if not ticks:
             raise RecordingReadError(f"{self.path}: holds no control ticks ({S.PREFIX}/tick): "
                                      "not a sonarservo trial recording, or cut before its first tick"
@@ -218,6 +226,8 @@ class RecordingPlayer:
         self._segment_t, self._step_t = _times(self._segments), _times(self._steps)
         self._health = sorted(health, key=key)
         self._health_t = _times(self._health)
+        self._idents = sorted(idents, key=key)
+        self._ident_t = _times(self._idents)
         self._frames = sorted(frames, key=lambda f: f.t)
         self._frame_t = [f.t for f in self._frames]
         acc = np.cumsum([bool((f.fix or {}).get("accepted")) for f in self._frames], dtype=int)
@@ -371,6 +381,13 @@ class RecordingPlayer:
         step = self._last(self._step_t, self._steps, t) or {}
         mode_reason = self._last(self._mode_t, self._modes, t) or ""
         health = self._last(self._health_t, self._health, t) or {}
+        ident = None
+        if tick.get("mode") == "IDENT" and (j := _at(self._ident_t, t)) >= 0:
+            from core.manoeuvre import ident_step
+            t0, plan = self._idents[j]
+            axis, where = ident_step(plan, t - t0)
+            ident = {"active": True, "axis": axis, "step": where, "elapsed_s": t - t0,
+                     "total_s": plan.duration_s, "axes": list(plan.axes)}
         return {
             "t": t, "mode": tick.get("mode"), "mode_reason": mode_reason,
             "armed": bool(armed) if armed is not None else tick.get("mode") != "DISARMED",
@@ -382,7 +399,7 @@ class RecordingPlayer:
             "loop": None, "links": {n: dict(h) for n, h in health.items()}, "alerts": alerts,
             "frame_id": k + 1, "fixes_accepted": self._accepted[k] if k >= 0 else 0,
             "fixes_rejected": self._rejected[k] if k >= 0 else 0,
-            "truth": truth, "consistency": None, "situation": None,
+            "truth": truth, "consistency": None, "situation": None, "ident": ident,
             "tuning": {"segments": segs, "step": {k_: v for k_, v in step.items() if k_ not in ("t", "returned")},
                        "settle_s": self._settle_s, "bounds": self._bounds},
         }
