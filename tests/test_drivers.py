@@ -119,6 +119,7 @@ def test_gyro_pty_closed_and_reopened_reconnects_and_resumes(gyro_pair):
     r = [x.r for x in got]
     np.testing.assert_allclose(r[-2:], np.radians([6.0, 7.0]))  # first record after reopen may be skipped (resync)
     assert np.radians(9.0) not in r
+    assert drv.records - n0 >= 2   # the records after the reopen are counted
     assert drv.health_at(time.monotonic()).connected
 
 

@@ -16,7 +16,6 @@ which the core never sees.
 from __future__ import annotations
 
 import csv
-import math
 import os
 import signal
 import subprocess

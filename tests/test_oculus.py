@@ -10,8 +10,8 @@ import pytest
 
 from core.protocols import DecodeError
 from core.protocols.oculus import (
-    FLAG_SEND_GAIN, OculusFire, OculusPing, OculusStream, decode_simple_fire, decode_simple_ping,
-    encode_simple_fire, encode_simple_ping, iter_oculus, make_ping, to_sonar_frame,
+    FLAG_SEND_GAIN, OculusFire, OculusStream, decode_simple_fire, decode_simple_ping,
+    encode_simple_fire, encode_simple_ping, make_ping, to_sonar_frame,
 )
 
 from helpers import wait_for

@@ -7,7 +7,6 @@ the segment boundaries come from the recorded commands (the first tick after an 
 """
 from __future__ import annotations
 
-import math
 from dataclasses import replace
 
 import numpy as np

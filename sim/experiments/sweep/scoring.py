@@ -1,7 +1,6 @@
 """Bounds and scoring: does a case meet the paper's steady-state figures, and which fails first."""
 from __future__ import annotations
 
-import dataclasses
 import math
 from dataclasses import dataclass
 from typing import Sequence
