@@ -204,3 +204,35 @@ def test_wall_end_reverse_turns_back_at_each_end_of_a_10m_wall_and_never_loses_i
     assert 35.0 < flips[0] < 60.0 and 40.0 < flips[1] - flips[0] < 70.0, flips
     assert set(modes) <= {"SEARCHING", "SERVOING"}, sorted(set(modes))
     assert res["summary"]["fixes_rejected"] == 0
+
+
+def _recorded_run(text: str, duration: float) -> tuple[list, ModeLog, float]:
+    """A lockstep run with the engine's recorder kept: the changes of mode seen at the ticks,
+    the recorder's ``mode`` records and the tick period."""
+    simulator, link, cfg = build(parse_scenario(text, "recorded", "test"), 1)
+    log = ModeLog()
+    eng = Engine(link, cfg, recorder=log)
+    assert eng.command({"op": "arm"})["ok"]
+    changes = [(eng.t, eng.mode, eng.mode_reason)]
+
+    def on_tick(e):
+        if changes[-1][1] != e.mode:
+            changes.append((e.t, e.mode, e.mode_reason))
+
+    run_lockstep(eng, link, duration, on_tick)
+    return changes, log, cfg.period_s
+
+
+def test_too_near_and_corner_transitions_are_recorded_with_their_reasons():
+    """Every transition goes to the recording with its reason (the blackout runs show LOST WALL
+    and FAILSAFE): here TOO NEAR in and out from a 0.6 m start, and CORNER in and out at the
+    tank's corner."""
+    near = PAPER_CALM.replace("x = 4.0", "x = 0.6").replace("psi_deg = 25.0", "psi_deg = 0.0")
+    changes, log, period = _recorded_run(near, 10.0)
+    assert [m for _, m, _ in changes] == ["SEARCHING", "TOO NEAR", "SERVOING"], changes
+    assert changes[2][2].startswith("backed off to")
+    assert_recorded(log, changes, period)
+    changes, log, period = _recorded_run(_corner_ahead("turn"), 50.0)
+    assert [m for _, m, _ in changes] == ["SEARCHING", "SERVOING", "CORNER", "SERVOING"], changes
+    assert changes[2][2].startswith("inner corner 90 deg") and changes[3][2] == "corner turned (1)"
+    assert_recorded(log, changes, period)
