@@ -40,7 +40,8 @@ LOST WALL  armed, no accepted fix for ``lost_wall_timeout_s``: same station keep
 IDENT      the identification manoeuvre (:mod:`core.manoeuvre`, for ``sonarservo identify``):
            ``{"op": "ident"}`` (``EngineConfig.ident``, the command's ``"plan"`` overrides on
            top) starts it from SEARCHING, SERVOING, WALL END or LOST WALL, armed; the thrust
-           is the plan's open-loop script at the time since the start (no feedback at all;
+           is the plan's open-loop script at the time since the start (with its
+           ``hold_depth``, the default, the heave row holds z_d outside the heave block;
            fixes are still fused but change no mode). Back to SEARCHING (station keeping) when the plan is complete,
            on ``ident_stop``, or when an accepted fix or the estimate puts the wall nearer
            than ``min_standoff_m`` + ``IDENT_CLEARANCE_M`` (0.5 m). Refused in DISARMED,
@@ -915,7 +916,7 @@ class Engine:
 
     def _control(self, est: Estimate) -> np.ndarray:
         if self.mode == IDENT and self._ident is not None:
-            return self._ident_control()
+            return self._ident_control(est)
         if self._evasion is not None and self.mode == TOO_NEAR:
             return self._evade_control(est)
         if self.mode in WALL_MODES:
@@ -971,15 +972,22 @@ class Engine:
             self._set_mode(SEARCHING, f"identification manoeuvre complete "
                                       f"({idn['plan'].duration_s:g} s)")
 
-    def _ident_control(self) -> np.ndarray:
+    def _ident_control(self, est: Estimate) -> np.ndarray:
         """IDENT's thrust: the plan's open-loop script at the time since the start
-        (:func:`core.manoeuvre.ident_thrust`); the integrators hold."""
+        (:func:`core.manoeuvre.ident_thrust`); with the plan's ``hold_depth``, outside the
+        heave block the heave row is station keeping's depth hold (:meth:`_station_keep`),
+        the other rows still the script. The wall integrators hold."""
         idn = self._ident
-        tau_raw = ident_thrust(idn["plan"], self.t - idn["t0"], self.model.tau_max)
+        plan, el = idn["plan"], self.t - idn["t0"]
+        tau_raw = ident_thrust(plan, el, self.model.tau_max)
+        tau_i, e_z = np.zeros(3), None
+        if plan.hold_depth and ident_step(plan, el)[0] != "heave":
+            self._station_keep(est)          # the depth hold; only its heave row is flown
+            tau_raw[2] = self.tau_raw[2]
+            tau_i, e_z = self.tau_i, self.errors["e_z"]
         tau, sat = saturate(tau_raw, self.model.tau_max)
-        self.tau_raw, self.saturated = tau_raw, sat
-        self.tau_i = np.zeros(3)
-        self.errors = {"e_x": None, "e_psi_deg": None, "e_z": None, "e_ydot": None}
+        self.tau_raw, self.saturated, self.tau_i = tau_raw, sat, tau_i
+        self.errors = {"e_x": None, "e_psi_deg": None, "e_z": e_z, "e_ydot": None}
         return tau
 
     def _start_ident(self, cmd: dict) -> dict:

@@ -12,7 +12,10 @@ The sequence, axis after axis in ``axes`` order (surge, sway, heave, yaw by defa
 zero for ``rest_s``; then a linear chirp ``sweep_amplitude sin(2 pi (f0 t + (f1 - f0) t^2 /
 (2 T)))`` over ``T = sweep_s`` from ``f0`` to ``f1`` (``sweep_hz``), then ``rest_s`` of zero.
 The doublets return the vehicle close to where they began (docs/SCENARIOS.md "Model
-identification" gives the excursions a tank must allow).
+identification" gives the excursions a tank must allow). With ``hold_depth`` (the default) the
+engine holds the depth setpoint with its heave row everywhere but in the heave block, so a
+vehicle trimmed a little buoyant does not rise through the other axes' minutes; the heave
+block is open loop like the rest.
 """
 from __future__ import annotations
 
@@ -22,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from core.validate import ParameterError, bounded
+from core.validate import ParameterError, bounded, flag
 
 #: actuated axis name -> index into tau (X, Y, Z, N)
 AXES = {"surge": 0, "sway": 1, "heave": 2, "yaw": 3}
@@ -37,6 +40,7 @@ IDENT_DEFAULTS: dict[str, Any] = {
     "sweep_hz": (0.02, 0.4),
     "sweep_amplitude": 0.3,
     "lead_s": 5.0,
+    "hold_depth": True,
 }
 
 
@@ -52,6 +56,7 @@ class IdentPlan:
     sweep_hz: tuple[float, float] = IDENT_DEFAULTS["sweep_hz"]
     sweep_amplitude: float = IDENT_DEFAULTS["sweep_amplitude"]
     lead_s: float = IDENT_DEFAULTS["lead_s"]
+    hold_depth: bool = IDENT_DEFAULTS["hold_depth"]
 
     @property
     def axis_s(self) -> float:
@@ -69,7 +74,7 @@ class IdentPlan:
         return {"axes": list(self.axes), "amplitudes": list(self.amplitudes),
                 "step_s": self.step_s, "rest_s": self.rest_s, "sweep_s": self.sweep_s,
                 "sweep_hz": list(self.sweep_hz), "sweep_amplitude": self.sweep_amplitude,
-                "lead_s": self.lead_s}
+                "lead_s": self.lead_s, "hold_depth": self.hold_depth}
 
 
 def parse_ident(table: Any) -> IdentPlan:
@@ -109,6 +114,7 @@ def parse_ident(table: Any) -> IdentPlan:
         sweep_amplitude=bounded("sweep_amplitude", table.get("sweep_amplitude", IDENT_DEFAULTS["sweep_amplitude"]),
                                 0.0, 1.0),
         lead_s=bounded("lead_s", table.get("lead_s", IDENT_DEFAULTS["lead_s"]), 0.0, 600.0, unit="s"),
+        hold_depth=flag("hold_depth", table.get("hold_depth", IDENT_DEFAULTS["hold_depth"])),
     )
 
 

@@ -70,10 +70,11 @@ def test_ident_flies_the_script_then_station_keeps_with_its_reason():
     assert ident[0][0] == pytest.approx(t0 + eng.config.period_s)
     assert ident[-1][0] == pytest.approx(t0 + 22.5 - eng.config.period_s)
     for t, tau in ident:
-        assert np.array_equal(tau, ident_thrust(plan, t - t0, eng.model.tau_max)), t
+        script = ident_thrust(plan, t - t0, eng.model.tau_max)
+        assert np.array_equal(tau[[0, 1, 3]], script[[0, 1, 3]]), t   # heave: the depth hold
     assert max(abs(tau[0]) for _, tau in ident) == pytest.approx(0.3 * eng.model.tau_max[0])
     assert max(abs(tau[3]) for _, tau in ident) == pytest.approx(0.3 * eng.model.tau_max[3])
-    assert all(tau[1] == tau[2] == 0.0 for _, tau in ident)          # sway, heave not in the plan
+    assert all(tau[1] == 0.0 for _, tau in ident)                    # sway not in the plan
     assert [c[1:] for c in watch.changes] == [
         (IDENT, "identification manoeuvre started (22.5 s, surge, yaw)"),
         ("SEARCHING", "identification manoeuvre complete (22.5 s)")]
@@ -269,3 +270,28 @@ def test_a_replay_shows_the_progress_the_live_engine_showed(tmp_path):
         assert got["ident"]["elapsed_s"] == pytest.approx(want["elapsed_s"], abs=1e-6)
     assert seen > 0.9 * len(live) > 1000
     assert player.telemetry(player.end_s)["ident"] is None    # back in SEARCHING
+
+
+@pytest.mark.parametrize("hold_depth", [True, False])
+def test_a_buoyant_vehicle_keeps_its_depth_outside_the_heave_block_only_with_hold_depth(hold_depth):
+    """1 N of net buoyancy (a vehicle trimmed a little light) over a 40 s surge block: with
+    ``hold_depth`` (the default) the heave row holds z_d and the script flies the rest; without,
+    every row is the script (heave zero) and the vehicle rises."""
+    text = IDENT_SCENARIO + "\n[vehicle]\nbuoy_excess_N = 1.0\n"   # the true vehicle only
+    simulator, link, eng, log = _engine(text)
+    assert eng.command({"op": "arm"})["ok"]
+    run_lockstep(eng, link, 10.0)                               # station keeping settles z_d
+    z0 = float(simulator.eta[2])
+    plan = {"axes": ["surge"], "amplitudes": [0.2], "step_s": 8.0, "rest_s": 6.0, "sweep_s": 6.0,
+            "lead_s": 0.0, "hold_depth": hold_depth}
+    assert eng.command({"op": "ident", "plan": plan})["ok"]
+    watch = _Watch()
+    depth = []
+    run_lockstep(eng, link, 40.0, lambda e: (watch(e), depth.append(float(simulator.eta[2]))))
+    taus = [tau for _, m, tau in watch.ticks if m == IDENT]
+    assert len(taus) > 1500 and max(abs(tau[0]) for tau in taus) > 0
+    rise = z0 - min(depth)
+    if hold_depth:
+        assert rise < 0.05 and any(tau[2] != 0.0 for tau in taus), rise
+    else:
+        assert rise > 0.5 and all(tau[2] == 0.0 for tau in taus), rise
