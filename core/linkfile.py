@@ -13,7 +13,7 @@ polled and reports no health)::
                  mode
                  (set by DO_SET_MODE before arming unless already; "" = leave it)
     [ident]      the identification manoeuvre this vehicle flies in its tank (IDENT): axes,
-                 amplitudes, step_s, rest_s, sweep_s, sweep_hz, sweep_amplitude, lead_s
+                 amplitudes, step_s, rest_s, sweep_s, sweep_hz, sweep_amplitude, lead_s, hold_depth
                  (core.manoeuvre; optional, default its IDENT_DEFAULTS)
 
 Angles at this edge are degrees (``_deg``), everything else SI. Relative paths
