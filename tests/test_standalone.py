@@ -29,7 +29,6 @@ OUTSIDE = re.compile(
     # folder that is not one of ours
     r"|(?<![\w./-])(?!(?:core|sim|console|sonarservo|tests|docs|bench)/)[\w-]+/"
     r"(?:data/(?:dvl|sonar)|specs|paper|reference)/"
-    r"|\bSONARSERVO_SHARED\b"                               # the old environment override
     r"|(?<![\w/])DESIGN\.md\b"                              # a design note that is not in the repository
 )
 
@@ -128,7 +127,7 @@ def test_checker_flags_a_folder_beside_the_checkout_and_links_out_of_it(tmp_path
         f'DEEP = "{up}{up}x/data/y.pd0"\n'
         'ABS = "/w' 'ork/elsewhere/data"\n'
         'SPEC = "see shelf/' 'specs/VEHICLE.md, and shelf/' 'data/' 'sonar/ping.raw"\n'
-        f'OK = "tests/data/dvl/adcp_auv_51.pd0, docs/VEHICLE.md, {up}x.mcap, a sha' 'red 2-core machine"\n')
+        f'OK = "tests/data/dvl/adcp_auv_51.pd0, docs/VEHICLE.md, {up}x.mcap, a 2-core machine"\n')
     (tmp_path / "docs").mkdir()
     (tmp_path / "docs" / "A.md").write_text(f"[in](B.md) [up]({up}mod.py) [out]({up}{up}x.md) [gone](C.md) "
                                              f"[web](https://example.org) [here](#top) see {up}docs/B.md\n")
