@@ -147,14 +147,19 @@ class SurgeResponseMonitor:
     def reset(self) -> None:
         """Forget the window and the verdict (arming does so)."""
         self._buf: deque[tuple[float, float, float, float, float]] = deque()
-        self._sum_f = self._sum_x = self._sum_c = 0.0
+        self._restart_window()
         self.command_N = self.residual_N = self.closing_mps = math.nan
         self.faulty = False
         self.direction = 0
-        self._bad_dir = 0
+        self.faulty_since: float | None = None
+
+    def _restart_window(self) -> None:
+        """Empty the window and the timers running on it (the verdict stays)."""
+        self._buf.clear()
+        self._sum_f = self._sum_x = self._sum_c = 0.0
         self._bad_since: float | None = None
         self._good_since: float | None = None
-        self.faulty_since: float | None = None
+        self._bad_dir = 0
 
     def update(self, t: float, X: float, nu: np.ndarray, closing_mps: float) -> str | None:
         """Take one tick: the surge thrust ``X`` sent (N), the measured body velocity ``nu``
@@ -168,10 +173,7 @@ class SurgeResponseMonitor:
         cfg = self.config
         nu = np.asarray(nu, dtype=float)
         if not (math.isfinite(X) and np.isfinite(nu).all()):
-            self._buf.clear()   # no DVL velocity: the balance cannot be made; start over
-            self._sum_f = self._sum_x = self._sum_c = 0.0
-            self._bad_since = self._good_since = None
-            self._bad_dir = 0
+            self._restart_window()   # no DVL velocity: the balance cannot be made; start over
             return None
         f = surge_model_force(X, nu, self.model)
         c = closing_mps if math.isfinite(closing_mps) else 0.0

@@ -42,6 +42,7 @@ import numpy as np
 
 from core.fossen import (SONAR_LEVER_ARM, J1, coriolis_matrix, damping_matrix, restoring_forces,
                          rigid_body_mass, skew, wrap)
+from core.fusion import along_wall_rate
 from core.validate import ParameterError, bounded as _bounded, number as _number
 
 ACTUATED = (0, 1, 2, 5)  # rows/DOFs u, v, w, r of the 6-DOF model
@@ -739,7 +740,7 @@ class WallFollower:
         tau, saturated = saturate(tau_raw, model.tau_max)
         # the vehicle's (CO's) speed along the wall, as its DVL measures it (the paper's
         # Fig. 9): the sonar head's own swing l r under wave-frequency yaw stays out of it
-        e_ydot = float(J1(phi, theta, psi)[1] @ np.array([u, v, w])) - sp.ydot_d
+        e_ydot = along_wall_rate(psi, phi, theta, np.array([u, v, w])) - sp.ydot_d
         self._sat = [bool(saturated[0]), bool(saturated[1]), bool(saturated[2])]
         if dt > 0.0:
             self.integrate((e_x, e_ydot, e_z), dt)

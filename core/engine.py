@@ -42,8 +42,9 @@ IDENT      the identification manoeuvre (:mod:`core.manoeuvre`, for ``sonarservo
            top) starts it from SEARCHING, SERVOING, WALL END or LOST WALL, armed; the thrust
            is the plan's open-loop script at the time since the start (with its
            ``hold_depth``, the default, the heave row holds z_d outside the heave block;
-           fixes are still fused but change no mode). Back to SEARCHING (station keeping) when the plan is complete,
-           on ``ident_stop``, or when an accepted fix or the estimate puts the wall nearer
+           fixes are still fused but change no mode). Back to SEARCHING (station keeping)
+           when the plan is complete, on ``ident_stop``, or when an accepted fix or the
+           estimate puts the wall nearer
            than ``min_standoff_m`` + ``IDENT_CLEARANCE_M`` (0.5 m). Refused in DISARMED,
            FAILSAFE, TOO NEAR and CORNER; a stale navigation, a link down, ``stop`` and
            ``disarm`` act as in every mode. Progress: telemetry ``ident``.
@@ -375,7 +376,7 @@ class Engine:
             return
         old = self.mode
         self.mode, self.mode_reason = mode, reason
-        if old == IDENT and mode != IDENT and self._ident is not None:
+        if old == IDENT and mode != IDENT:
             # however it ends (complete, stopped, the wall, a failsafe, disarmed): the script stops
             self._ident_end = {"reason": reason, "elapsed_s": self.t - self._ident["t0"],
                                "total_s": self._ident["plan"].duration_s}
@@ -915,7 +916,7 @@ class Engine:
                            "wall end: no along-wall motion wanted")
 
     def _control(self, est: Estimate) -> np.ndarray:
-        if self.mode == IDENT and self._ident is not None:
+        if self.mode == IDENT:
             return self._ident_control(est)
         if self._evasion is not None and self.mode == TOO_NEAR:
             return self._evade_control(est)
@@ -960,11 +961,8 @@ class Engine:
 
     def _ident_mode(self, t: float, est: Estimate) -> None:
         """IDENT goes on, or back to SEARCHING: the wall within the clearance, or the plan
-        complete."""
+        complete. (``_ident`` is set on entering IDENT and cleared on leaving it.)"""
         idn = self._ident
-        if idn is None:   # (not reached: leaving IDENT clears it, entering sets it)
-            self._set_mode(SEARCHING, "identification manoeuvre without a plan")
-            return
         near = self._ident_wall(est, idn["t0"])
         if near is not None:
             self._set_mode(SEARCHING, f"wall {near:.1f} m away: identification stopped")

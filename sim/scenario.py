@@ -22,6 +22,7 @@ tables or keys, and bad values, raise :class:`ScenarioError` naming the file, ta
 [ident]     axes = ["surge", "sway", "heave", "yaw"]   # the engine flies its IDENT mode from
             amplitudes = [0.1, 0.25, 0.5]  step_s = 8.0  rest_s = 6.0   # t = 0 (core.manoeuvre)
             sweep_s = 30.0  sweep_hz = [0.02, 0.4]  sweep_amplitude = 0.3  lead_s = 5.0
+            hold_depth = true    # the depth held outside the heave block
 [waves]     height_m = 0.15  period_s = 1.5  direction_deg = 0.0   # regular Airy; absent = calm
             reflection = 0.0     # coefficient R of the start wall's reflection, [0, 1] (docs/VEHICLE.md §5)
 [current]   speed_mps = 0.0  direction_deg = 0.0                   # NED, towards
@@ -174,7 +175,7 @@ corner = "turn"
 # Identification manoeuvres for `sonarservo identify` (core.manoeuvre, docs/SCENARIOS.md "Model
 # identification"): the runner arms and sends the engine {"op": "ident"} with this [ident]
 # plan, and the engine's IDENT mode flies thrust doublets and a sine sweep on each axis in turn,
-# open loop, 40 m from the wall (beyond the sonar's 8 m: no fix ends it), 1.5 m deep in a 6 m
+# open loop but for the depth (held outside the heave block), 40 m from the wall (beyond the sonar's 8 m: no fix ends it), 1.5 m deep in a 6 m
 # deep basin so the heave doublets (about 2.5 m down and back) stay clear of the floor. The
 # plan takes 485 s; the run ends 5 s after it, back in SEARCHING (station keeping).
 IDENT = """\

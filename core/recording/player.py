@@ -40,6 +40,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from core.manoeuvre import IDENT_DEFAULTS, ident_step, parse_ident
 from core.recording import schemas as S
 from core.recording.reader import RecordingReadError, iter_recording
 
@@ -205,7 +206,6 @@ class RecordingPlayer:
             elif topic == f"{S.JOURNAL}/command":
                 ack = d.get("ack") or {}
                 if ack.get("op") == "ident" and ack.get("ok"):   # the plan it flies, from its ack
-                    from core.manoeuvre import IDENT_DEFAULTS, parse_ident
                     applied = ack.get("applied") or {}
                     idents.append((t, parse_ident({k: v for k, v in applied.items() if k in IDENT_DEFAULTS})))
         if not ticks:
@@ -383,7 +383,6 @@ class RecordingPlayer:
         health = self._last(self._health_t, self._health, t) or {}
         ident = None
         if tick.get("mode") == "IDENT" and (j := _at(self._ident_t, t)) >= 0:
-            from core.manoeuvre import ident_step
             t0, plan = self._idents[j]
             axis, where = ident_step(plan, t - t0)
             ident = {"active": True, "axis": axis, "step": where, "elapsed_s": t - t0,
