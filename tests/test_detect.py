@@ -9,10 +9,13 @@ import numpy as np
 import pytest
 
 from core.detect import DetectorConfig, WallDetector, WallFix, first_returns, fit_ransac
-from core.detect.search import _first_crossings, _first_crossings_numpy, _kernels, _smooth_numpy
+from core.detect.search import _first_crossings, _kernels
 from core.messages import SonarFrame
 from sim.sonar import SonarConfig, SonarRenderer
 from sim.world import Wall, World
+
+from detect_reference import (beam_ranges_numpy, ends_seen_numpy, first_crossings_numpy,
+                              points_numpy, smooth_numpy)
 
 # a deep, open basin: one infinite wall facing north; the floor and the surface are far
 # enough that they are not the first return for the ranges used here
@@ -325,7 +328,7 @@ def test_compiled_search_equals_its_numpy_reference_on_rendered_frames(x, psi_de
     img = f.image[30:]                         # past the ring-down gate, as first_returns crops
     for c0, c1 in ((0, f.n_beams), (40, 200)):
         idx, i0, i1 = _first_crossings(img, cfg, c0, c1)
-        ridx, ri0, ri1 = _first_crossings_numpy(img, cfg, c0, c1)
+        ridx, ri0, ri1 = first_crossings_numpy(img, cfg, c0, c1)
         assert (idx >= 0).sum() > 20
         np.testing.assert_array_equal(idx, ridx)
         np.testing.assert_allclose(i0, ri0, rtol=1e-6)
@@ -342,7 +345,7 @@ def test_compiled_search_equals_its_numpy_reference_on_ring_down_and_noise():
     img[:, 90:] = 250                          # bright all along: no crossing
     cfg = DetectorConfig()
     idx, i0, i1 = _first_crossings(img, cfg)
-    ridx, ri0, ri1 = _first_crossings_numpy(img, cfg)
+    ridx, ri0, ri1 = first_crossings_numpy(img, cfg)
     np.testing.assert_array_equal(idx, ridx)
     assert np.all(idx[90:] == -1) and np.all(ri0[90:] == 0.0)
     assert np.all(idx[:48] >= 25)              # the ring-down itself is never the return
@@ -356,7 +359,7 @@ def test_numpy_reference_smoothing_is_cv2_separable_gaussian_with_replicated_bor
     kr, kb = _kernels(DetectorConfig(**changes))
     want = cv2.sepFilter2D(img.astype(np.float32), cv2.CV_32F, kb, kr,
                            borderType=cv2.BORDER_REPLICATE)
-    np.testing.assert_allclose(_smooth_numpy(img, kr, kb), want, rtol=1e-5, atol=1e-4)
+    np.testing.assert_allclose(smooth_numpy(img, kr, kb), want, rtol=1e-5, atol=1e-4)
 
 
 def test_ransac_finds_line_among_half_outliers_and_refits_by_tls():
@@ -583,7 +586,7 @@ def test_compiled_points_of_the_crossings_equal_their_numpy_reference_to_the_bit
     """The points first_returns makes of the search's crossings (sub-bin fraction, range,
     X = r cos b, Y = r sin b, float32), compiled, are numpy's to the bit: beams without a
     crossing, one at the gate's first bin (fraction 1) and fractions clipped at 0 and 1."""
-    from core.detect.search import _points, _points_numpy
+    from core.detect.search import _points
     rng = np.random.default_rng(3)
     b = np.linspace(-1.1, 1.1, 256)
     for _ in range(20):
@@ -593,7 +596,7 @@ def test_compiled_points_of_the_crossings_equal_their_numpy_reference_to_the_bit
         i1 = rng.uniform(110.0, 255.0, 256)
         i0[5], i1[5] = 130.0, 140.0                  # fraction < 0: clipped to 0
         got = _points(idx, i0, i1, np.cos(b), np.sin(b), 115.0, 39, 0.3, 0.0154)
-        want = _points_numpy(idx, i0, i1, np.cos(b), np.sin(b), 115.0, 39, 0.3, 0.0154)
+        want = points_numpy(idx, i0, i1, np.cos(b), np.sin(b), 115.0, 39, 0.3, 0.0154)
         assert got.shape == ((idx >= 0).sum(), 2) and got.dtype == np.float32
         np.testing.assert_array_equal(got, want)
 
@@ -602,8 +605,7 @@ def test_compiled_beam_ranges_and_ends_seen_equal_their_numpy_reference():
     """The ends judged (and the beams' first-return ranges they are judged on), compiled,
     are the numpy reference's on random walls with ends in the fan, returns missing, on
     other lines (-inf) and off the line, from the sonar and from a moving head's rays."""
-    from core.detect.extent import (_beam_ranges_numpy, _ends_seen_numpy, along_axis,
-                                    beam_ranges, ends_seen)
+    from core.detect.extent import along_axis, beam_ranges, ends_seen
     rng = np.random.default_rng(11)
     bearings = np.linspace(-1.0, 1.0, 128)
     d = np.stack([np.cos(bearings), np.sin(bearings)], axis=1)
@@ -619,12 +621,12 @@ def test_compiled_beam_ranges_and_ends_seen_equal_their_numpy_reference():
         pts = pts[keep] * rng.uniform(0.97, 1.03, (keep.sum(), 1))  # some off the line
         elsewhere = rng.random(pts.shape[0]) < 0.05
         ranges = beam_ranges(pts, bearings, elsewhere)
-        np.testing.assert_array_equal(ranges, _beam_ranges_numpy(pts, bearings, elsewhere))
-        np.testing.assert_array_equal(beam_ranges(pts, bearings), _beam_ranges_numpy(pts, bearings))
+        np.testing.assert_array_equal(ranges, beam_ranges_numpy(pts, bearings, elsewhere))
+        np.testing.assert_array_equal(beam_ranges(pts, bearings), beam_ranges_numpy(pts, bearings))
         origins = rng.normal(0.0, 0.1, (128, 2)) if case % 2 else None
         args = (n, c, (lo, hi), ranges, bearings, 0.5, 8.0, 0.05, 1 + case % 4, origins)
         got = ends_seen(*args)
-        assert got == _ends_seen_numpy(*args)
+        assert got == ends_seen_numpy(*args)
         seen[got[0]] += 1
         seen[got[1]] += 1
     assert seen[True] > 100 and seen[False] > 100

@@ -11,6 +11,8 @@ from core.messages import SonarFrame
 from sim.sonar import BodyReturn, SonarConfig, SonarRenderer
 from sim.world import Post, Wall, World
 
+from sonar_reference import pooled_image_numpy, renderer_deposits_numpy, renderer_hits_numpy
+
 DEPTH = 0.75
 
 
@@ -468,14 +470,14 @@ def test_compiled_geometry_matches_the_numpy_reference(case):
     from core.fossen import J1
     R = J1(*eta[3:])
     d, dd = R @ r._dirs, R @ r._ddirs
-    ref = r._hits_numpy(eta[:3], d, dd, world)
+    ref = renderer_hits_numpy(r, eta[:3], d, dd, world)
     got = r._hits(eta[:3], d, dd, world)
     assert np.isfinite(ref[0]).sum() > 1000
     for a, b in zip(ref, got):
         assert np.allclose(a, b, rtol=1e-12, atol=1e-12, equal_nan=False)
     img_ref = np.zeros(r.n_bins * r.n_beams)
     img_got = np.zeros(r.n_bins * r.n_beams)
-    np.add.at(img_ref, *r._deposits_numpy(*ref))
+    np.add.at(img_ref, *renderer_deposits_numpy(r, *ref))
     np.add.at(img_got, *r._deposits(*got))
     assert np.allclose(img_ref, img_got, rtol=1e-5, atol=1e-7)
     assert img_got.sum() > 0
@@ -500,7 +502,7 @@ def test_compiled_pooled_frame_equals_its_numpy_reference_to_the_bit(case):
         fish = r._fish(r._hits_read(eta, world)[0])
         off = int(rng.integers(0, r._pool.size - r.n_bins * r.n_beams + 1))
         fresh = r._speckle(rng, 2 * r.n_rays)
-        ref = r._pooled_image_numpy(off, fresh, idx, val, fish)
+        ref = pooled_image_numpy(r, off, fresh, idx, val, fish)
         got = np.empty_like(ref)
         boxes, patches = r._fish_arrays(fish)
         _pooled_image_nb(r._col, r._static_flat, r._pool, off, fresh, r._body_idx, r._body_val,

@@ -154,8 +154,8 @@ def beam_ranges(points: np.ndarray, bearings: np.ndarray, elsewhere: np.ndarray 
 
     Each return is put on the beam whose bearing is nearest its own (``atan2(Y, X)``), its
     range ``hypot(X, Y)``; of two returns on one beam the later one's. Compiled
-    (:func:`_beam_ranges_nb`); :func:`_beam_ranges_numpy` is the readable reference (a test
-    compares the two)."""
+    (:func:`_beam_ranges_nb`); tests/detect_reference.py's ``beam_ranges_numpy`` is the
+    readable reference (a test compares the two)."""
     p = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 2)
     b = np.ascontiguousarray(bearings, dtype=np.float64).view()
     b.flags.writeable = False     # one compiled signature whether the frame's array is or not
@@ -179,24 +179,6 @@ def _beam_ranges_nb(p, bearings, elsewhere, use_elsewhere):  # pragma: no cover 
         k0 = max(k - 1, 0)
         j = k if abs(bearings[k] - pb) < abs(bearings[k0] - pb) else k0
         out[j] = -math.inf if use_elsewhere and elsewhere[i] else math.hypot(p[i, 0], p[i, 1])
-    return out
-
-
-def _beam_ranges_numpy(points: np.ndarray, bearings: np.ndarray,
-                       elsewhere: np.ndarray | None = None) -> np.ndarray:
-    """The readable reference of :func:`beam_ranges` (what runs is :func:`_beam_ranges_nb`)."""
-    out = np.full(bearings.shape[0], math.nan)
-    if points.shape[0] == 0 or bearings.shape[0] == 0:
-        return out
-    pb = np.arctan2(points[:, 1], points[:, 0])
-    last = bearings.shape[0] - 1
-    k = np.clip(np.searchsorted(bearings, pb), 0, last)
-    k0 = np.maximum(k - 1, 0)
-    idx = np.where(np.abs(bearings[k] - pb) < np.abs(bearings[k0] - pb), k, k0)
-    r = np.hypot(points[:, 0], points[:, 1])
-    if elsewhere is not None:
-        r = np.where(elsewhere, -math.inf, r)
-    out[idx] = r
     return out
 
 
@@ -241,7 +223,8 @@ def ends_seen(n: np.ndarray, c: float, extent: tuple[float, float], ranges: np.n
 
     The products with the line's normal and along-axis are numpy's (BLAS: their last bit
     is the kernel's, not a float sum's); the rest is compiled (:func:`_ends_seen_nb`).
-    :func:`_ends_seen_numpy` is the readable reference (a test compares the two).
+    tests/detect_reference.py's ``ends_seen_numpy`` is the readable reference (a test
+    compares the two).
     """
     if not (math.isfinite(extent[0]) and math.isfinite(extent[1])):
         return False, False
@@ -296,34 +279,6 @@ def _ends_seen_nb(nd, da, c_o, s_o, has_o, ranges, lo, hi, r_min, r_max, on_tol,
         for q in range(n_beams):
             ok = ok and off[idx[order[q]]]
         seen[e] = ok
-    return seen[0], seen[1]
-
-
-def _ends_seen_numpy(n: np.ndarray, c: float, extent: tuple[float, float], ranges: np.ndarray,
-                     bearings: np.ndarray, r_min: float, r_max: float, tol: float,
-                     n_beams: int = END_BEAMS, origins: np.ndarray | None = None
-                     ) -> tuple[bool, bool]:
-    """The readable reference of :func:`ends_seen` (same arguments, same result)."""
-    if not (math.isfinite(extent[0]) and math.isfinite(extent[1])):
-        return False, False
-    a = along_axis(n)
-    d = np.stack([np.cos(bearings), np.sin(bearings)], axis=1)
-    nd = d @ n
-    c_o = c if origins is None else c - origins @ n        # the line seen from each ray's start
-    with np.errstate(divide="ignore", invalid="ignore"):
-        rho = np.where(nd > 1e-3, c_o / nd, math.inf)
-    s_hit = rho * (d @ a) if origins is None else origins @ a + rho * (d @ a)
-    usable = (rho >= r_min) & (rho <= r_max) & (nd >= math.cos(math.radians(END_MAX_INCIDENCE_DEG)))
-    off = ~(np.abs(ranges - rho) <= ON_LINE_TOLS * tol)   # NaN range (absent) counts as off
-    seen = []
-    for side, lim in ((-1, extent[0]), (1, extent[1])):
-        past = usable & (side * (s_hit - lim) > END_MARGIN_M)
-        idx = np.flatnonzero(past)
-        if idx.size < n_beams:
-            seen.append(False)
-            continue
-        nearest = idx[np.argsort(side * s_hit[idx])][:n_beams]
-        seen.append(bool(off[nearest].all()))
     return seen[0], seen[1]
 
 

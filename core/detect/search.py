@@ -1,8 +1,8 @@
 """First-return search (paper II-B-1): smoothing, threshold and the first bin above it in
 each beam, as (X, Y) points in the sonar frame {s} (X forward, Y starboard).
 
-:func:`_search` is the compiled streaming kernel that runs; :func:`_first_crossings_numpy` is
-its readable numpy reference (a test compares the two).
+:func:`_search` is the compiled streaming kernel that runs; its readable numpy reference is
+tests/detect_reference.py's ``first_crossings_numpy`` (a test compares the two).
 """
 from __future__ import annotations
 
@@ -40,7 +40,7 @@ def _search(img, c0, c1, kr, kb, thr, idx, i0, i1):
 
     Loops run over 1-D slices indexed from 0, so that LLVM vectorises them across beams; the
     kernels are symmetric (a Gaussian), so each pass adds a pair of taps. The readable
-    reference, with the same results, is :func:`_first_crossings_numpy`.
+    reference, with the same results, is tests/detect_reference.py's ``first_crossings_numpy``.
     """
     K, KB = kr.size, kb.size
     HR, HB = K // 2, KB // 2
@@ -200,7 +200,8 @@ def _first_crossings(range_major: np.ndarray, cfg: DetectorConfig, c0: int = 0,
     replicated border (float32, not rounded). A beam whose gated range starts above the
     threshold (ring-down or the vehicle's own structure running past ``min_range_m``) only
     counts a return after it has dropped below the threshold once. What it computes is
-    written plainly in :func:`_first_crossings_numpy` (a test compares the two).
+    written plainly in tests/detect_reference.py (``first_crossings_numpy``; a test compares
+    the two).
 
     Parameters
     ----------
@@ -225,64 +226,6 @@ def _first_crossings(range_major: np.ndarray, cfg: DetectorConfig, c0: int = 0,
     i1 = np.zeros(nbeam)
     _search(img, c0, c1, kr, kb, float(cfg.threshold), idx, i0, i1)
     return idx, i0, i1
-
-
-def _smooth_numpy(img: np.ndarray, kr: np.ndarray, kb: np.ndarray) -> np.ndarray:
-    """Separable smoothing of a whole image, float32, replicated border: across beams with
-    ``kb``, then along range with ``kr`` (each a symmetric odd kernel, a pair of taps at a
-    time, as :func:`_search` adds them).
-
-    Parameters
-    ----------
-    img : ndarray, shape (n_bins, n_beams), uint8
-    kr, kb : ndarray, shape (k,), float32
-
-    Returns
-    -------
-    ndarray, shape (n_bins, n_beams), float32
-    """
-    n, m = img.shape
-    HB, HR = kb.size // 2, kr.size // 2
-    p = np.pad(img.astype(np.float32), ((0, 0), (HB, HB)), mode="edge")
-    across = kb[HB] * p[:, HB:HB + m]
-    for t in range(1, HB + 1):
-        across += kb[HB + t] * (p[:, HB - t:HB - t + m] + p[:, HB + t:HB + t + m])
-    q = np.pad(across, ((HR, HR), (0, 0)), mode="edge")
-    out = kr[HR] * q[HR:HR + n]
-    for t in range(1, HR + 1):
-        out += kr[HR + t] * (q[HR - t:HR - t + n] + q[HR + t:HR + t + n])
-    return out
-
-
-def _first_crossings_numpy(range_major: np.ndarray, cfg: DetectorConfig, c0: int = 0,
-                           c1: int | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The readable reference for :func:`_first_crossings` (what runs is the compiled
-    :func:`_search`): same arguments, same results.
-
-    Smooth the whole crop (:func:`_smooth_numpy`), then in each beam take the first bin
-    ``k >= 1`` above the threshold whose bin before is at or below it: a beam that starts
-    above the threshold (ring-down, the vehicle's own structure) counts a return only after
-    it has dropped below once.
-
-    Returns
-    -------
-    idx : ndarray (c1 - c0,) int64   bin of the first crossing, -1 if none
-    i0, i1 : ndarray (c1 - c0,) float64   smoothed intensity of the bin before and at idx
-    """
-    img = np.asarray(range_major)
-    c1 = img.shape[1] if c1 is None else c1
-    if not 0 <= c0 < c1 <= img.shape[1] or img.shape[0] < 1:
-        raise ValueError(f"columns {c0}..{c1} of an image of shape {img.shape}")
-    kr, kb = _kernels(cfg)
-    s = _smooth_numpy(img[:, c0:c1], kr, kb).astype(np.float64)
-    above = s > float(cfg.threshold)
-    crossing = above[1:] & ~above[:-1]              # (n_bins - 1, n_beams): bin k + 1 crosses
-    found = crossing.any(axis=0)
-    k = np.where(found, crossing.argmax(axis=0) + 1, -1).astype(np.int64)
-    beams = np.arange(s.shape[1])
-    i0 = np.where(found, s[np.maximum(k - 1, 0), beams], 0.0)
-    i1 = np.where(found, s[np.maximum(k, 0), beams], 0.0)
-    return k, i0, i1
 
 
 def _warm_search(cfg: DetectorConfig) -> None:
@@ -343,8 +286,8 @@ def _points(idx, i0, i1, cos_b, sin_b, thr, k0, range_start, bin_m):  # pragma: 
     of bin ``idx - 1`` to that of ``idx`` (1 at the gate's first bin; clipped to [0, 1]),
     the range ``r = range_start + (k0 + idx - 0.5 + frac) bin_m`` and
     ``X = r cos b``, ``Y = r sin b``: float64 arithmetic in the order numpy's arrays did it,
-    rounded to float32 at the end (:func:`_points_numpy` is the readable reference; a test
-    compares the two).
+    rounded to float32 at the end (tests/detect_reference.py's ``points_numpy`` is the
+    readable reference; a test compares the two).
 
     idx (n,) int64; i0, i1 (n,) float64; cos_b, sin_b (n,) float64. Returns (N, 2) float32.
     """
@@ -369,19 +312,3 @@ def _points(idx, i0, i1, cos_b, sin_b, thr, k0, range_start, bin_m):  # pragma: 
         c += 1
     return pts
 
-
-def _points_numpy(idx: np.ndarray, i0: np.ndarray, i1: np.ndarray, cos_b: np.ndarray,
-                  sin_b: np.ndarray, thr: float, k0: int, range_start: float, bin_m: float
-                  ) -> np.ndarray:
-    """The readable reference of :func:`_points` (same arguments, same points)."""
-    rows = np.flatnonzero(idx >= 0)
-    idx, i0, i1 = idx[rows], i0[rows], i1[rows]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        frac = np.where(idx > 0, (thr - i0) / (i1 - i0), 1.0)
-    frac = np.clip(frac, 0.0, 1.0)
-    # crossing between centre of bin (k-1) and centre of bin k: k - 1 + 0.5 + frac
-    r = range_start + (k0 + idx - 0.5 + frac) * bin_m
-    pts = np.empty((r.size, 2), np.float32)
-    pts[:, 0] = r * cos_b[rows]
-    pts[:, 1] = r * sin_b[rows]
-    return pts

@@ -1,8 +1,8 @@
 """Sonar geometry (docs/VEHICLE.md §6, steps 1-2): the beams' elevation pattern, every ray's
 nearest hit on walls, posts, floor and surface, and the echo deposits per (bin, beam).
 
-Each compiled kernel (``*_nb``) has its readable numpy reference beside it
-(:func:`hits_numpy`, :func:`deposits_numpy`); a test compares them.
+Each compiled kernel (``*_nb``) has its readable numpy reference in tests/sonar_reference.py
+(``hits_numpy``, ``deposits_numpy``); a test compares them.
 """
 from __future__ import annotations
 
@@ -21,158 +21,11 @@ def _elevation_pattern(e: np.ndarray, bw: float) -> np.ndarray:
     return np.sinc(x / math.pi) ** 2  # np.sinc(y) = sin(pi y)/(pi y)
 
 
-def hits_numpy(p: np.ndarray, d: np.ndarray, dd: np.ndarray, world: World, cfg: SonarConfig,
-               de: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Nearest hit of every ray (ray/plane and ray/cylinder intersections), numpy.
-
-    The readable reference for :func:`_hits_nb` (what :func:`hits` runs).
-
-    Parameters
-    ----------
-    p : ndarray (3,)
-        Sonar position, NED, m.
-    d : ndarray (3, n_rays)
-        Unit ray directions, NED.
-    dd : ndarray (3, n_rays)
-        Derivative of the directions with respect to elevation, NED, per rad.
-    world : World
-    cfg : SonarConfig
-        floor_reflectivity, surface_reflectivity, cos_exponent.
-    de : float
-        Elevation step between the rays of a beam, rad.
-
-    Returns
-    -------
-    t_hit : ndarray (n_rays,)
-        Range of the nearest hit, m (inf for none). For a plane with unit normal ``n``
-        (into the surface) at distance ``D``: ``t = D / (n . d)``.
-    strength : ndarray (n_rays,)
-        reflectivity * cos(incidence)**n of that hit, cos(incidence) = n . d.
-    span : ndarray (n_rays,)
-        Range extent of the elevation slice the ray stands for,
-        ``|dt/de| de = t |n . dd| / (n . d) de``, m.
-    """
-    n = d.shape[1]
-    t_best = np.full(n, np.inf)
-    cos_best = np.zeros(n)
-    nde_best = np.zeros(n)
-    refl_best = np.zeros(n)
-    floor = float(world.floor_depth)
-
-    def keep(t: np.ndarray, cos: np.ndarray, nde: np.ndarray, refl: float) -> None:
-        nearer = t < t_best
-        np.copyto(t_best, t, where=nearer)
-        np.copyto(cos_best, cos, where=nearer)
-        np.copyto(nde_best, nde, where=nearer)
-        np.copyto(refl_best, refl, where=nearer)
-
-    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        for wall in world.walls:
-            dist = wall.distance(p[:2])
-            if dist <= 0.0:
-                continue  # behind the face: walls are seen from the water side only
-            nx, ny = wall.n
-            den = nx * d[0] + ny * d[1]
-            t = np.where(den > 1e-9, dist / den, np.inf)
-            qz = p[2] + t * d[2]
-            ok = (qz >= 0.0) & (qz <= floor)
-            if not math.isinf(wall.half_length):
-                ax, ay = wall.along
-                s = (ax * (p[0] - wall.point[0]) + ay * (p[1] - wall.point[1])
-                     + t * (ax * d[0] + ay * d[1]))
-                ok &= np.abs(s) <= wall.half_length
-            keep(np.where(ok, t, np.inf), den, nx * dd[0] + ny * dd[1], wall.reflectivity)
-        for post in getattr(world, "posts", ()):
-            ox, oy = p[0] - post.point[0], p[1] - post.point[1]
-            c = ox * ox + oy * oy - post.radius ** 2
-            if c <= 0.0:
-                continue  # inside the post
-            a = d[0] ** 2 + d[1] ** 2
-            bq = 2.0 * (d[0] * ox + d[1] * oy)
-            disc = bq * bq - 4.0 * a * c
-            t = np.where((disc >= 0.0) & (a > 1e-12), (-bq - np.sqrt(disc)) / (2.0 * a), np.inf)
-            t = np.where(t > 0.0, t, np.inf)
-            qx, qy, qz = ox + t * d[0], oy + t * d[1], p[2] + t * d[2]
-            ok = (qz >= 0.0) & (qz <= floor) & np.isfinite(t)
-            nx, ny = -qx / post.radius, -qy / post.radius   # normal into the post
-            den = np.where(ok, nx * d[0] + ny * d[1], 0.0)
-            nde = np.where(ok, nx * dd[0] + ny * dd[1], 0.0)
-            keep(np.where(ok, t, np.inf), np.abs(den), nde, post.reflectivity)
-        if p[2] < floor:
-            t = np.where(d[2] > 1e-9, (floor - p[2]) / d[2], np.inf)
-            keep(t, d[2], dd[2], cfg.floor_reflectivity)
-        if p[2] > 0.0:
-            t = np.where(d[2] < -1e-9, -p[2] / d[2], np.inf)
-            keep(t, -d[2], -dd[2], cfg.surface_reflectivity)
-        span = np.where(np.isfinite(t_best),
-                        t_best * np.abs(nde_best) / np.maximum(cos_best, 1e-9) * de, 0.0)
-    if cfg.cos_exponent == 1.0:
-        strength = refl_best * cos_best
-    else:
-        strength = refl_best * cos_best ** cfg.cos_exponent
-    return t_best, strength, span
-
-
-def deposits_numpy(t_hit: np.ndarray, strength: np.ndarray, span: np.ndarray,
-                   ray_weight: np.ndarray, ray_beam: np.ndarray, range_start: float,
-                   bin_m: float, nr: int, nb: int, max_splat: int
-                   ) -> tuple[np.ndarray, np.ndarray]:
-    """Flat pixel indices and intensities of every ray's echo (before speckle), numpy.
-
-    The readable reference for :func:`_deposits_nb` (what :func:`deposits` runs).
-
-    A ray's echo is spread uniformly over its slice's range span (sub-sampled, at most
-    ``max_splat`` points) and each point's one-bin pulse ``[r, r + bin_m]`` is shared
-    between the two bins it overlaps.
-
-    Parameters
-    ----------
-    t_hit, strength, span : ndarray (n_rays,)
-        What :func:`hits_numpy` returns.
-    ray_weight : ndarray (n_rays,)
-        Elevation-pattern weight of each ray (over the rays of a beam, times the gain).
-    ray_beam : ndarray (n_rays,) int
-        Beam of each ray.
-    range_start, bin_m : float
-        Near edge of bin 0 and the bin size, m.
-    nr, nb : int
-        Bins and beams of the image.
-    max_splat : int
-        Sub-samples per ray at most.
-
-    Returns
-    -------
-    idx : ndarray (m,) int64
-        Flat index ``bin * n_beams + beam`` (duplicates allowed).
-    val : ndarray (m,) float32
-        Intensity to add at each index.
-    """
-    f = (t_hit - range_start) / bin_m            # hit position, bins
-    ok = np.isfinite(f) & (f > -1.0) & (f < nr)
-    amp = strength[ok] * ray_weight[ok]
-    beam = ray_beam[ok]
-    f = f[ok]
-    sb = span[ok] / bin_m                               # span, bins
-    m = np.clip(np.ceil(sb), 1, max_splat).astype(np.int64)
-    if m.size and m.max() > 1:
-        rep = np.repeat(np.arange(m.size), m)
-        first = np.cumsum(m) - m
-        i = np.arange(rep.size) - first[rep]
-        mm = m[rep]
-        f = f[rep] + sb[rep] * ((i + 0.5) / mm - 0.5)
-        amp = amp[rep] / mm
-        beam = beam[rep]
-    k = np.floor(f).astype(np.int64)
-    frac = f - k
-    idx = np.concatenate([k * nb + beam, (k + 1) * nb + beam])
-    val = np.concatenate([amp * (1.0 - frac), amp * frac])
-    keep = (idx >= 0) & (idx < nr * nb)
-    return idx[keep], val[keep].astype(np.float32)
-
-
 def hits(p: np.ndarray, d: np.ndarray, dd: np.ndarray, world: World, cfg: SonarConfig,
          de: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Nearest hit of every ray: see :func:`hits_numpy` (same result, compiled)."""
+    """Nearest hit of every ray (ray/plane and ray/cylinder intersections), compiled
+    (:func:`_hits_nb`; its numpy reference is tests/sonar_reference.py's ``hits_numpy``, whose
+    docstring gives the equations)."""
     walls = []
     for w in world.walls:
         dist = w.distance(p[:2])
@@ -200,7 +53,10 @@ def hits(p: np.ndarray, d: np.ndarray, dd: np.ndarray, world: World, cfg: SonarC
 def deposits(t_hit: np.ndarray, strength: np.ndarray, span: np.ndarray, ray_weight: np.ndarray,
              ray_beam: np.ndarray, range_start: float, bin_m: float, nr: int, nb: int,
              max_splat: int) -> tuple[np.ndarray, np.ndarray]:
-    """Echo deposits: see :func:`deposits_numpy` (same deposits, compiled, interleaved)."""
+    """Echo deposits: flat pixel indices (int64) and intensities (float32) of every ray's
+    echo, spread over its range span and shared between the two bins each point overlaps
+    (compiled, :func:`_deposits_nb`; the numpy reference is tests/sonar_reference.py's
+    ``deposits_numpy``)."""
     return _deposits_nb(t_hit, strength, span, ray_weight, ray_beam, float(range_start),
                         float(bin_m), nr, nb, max_splat)
 
@@ -208,7 +64,7 @@ def deposits(t_hit: np.ndarray, strength: np.ndarray, span: np.ndarray, ray_weig
 @njit(cache=True, nogil=True)
 def _hits_nb(p, d, dd, walls, posts, floor, floor_refl, surf_refl, cos_n, de,
              t_out, s_out, span_out):  # pragma: no cover - compiled
-    """Compiled :meth:`SonarRenderer._hits_numpy`.
+    """Compiled :func:`hits` (tests/sonar_reference.py's ``hits_numpy`` is its reference).
 
     walls (n_w, 8): nx, ny, dist, ax, ay, s0 (along-wall coordinate of the head), half
     length, reflectivity; posts (n_p, 4): ox, oy (head - axis), radius, reflectivity.
@@ -276,7 +132,7 @@ def _hits_nb(p, d, dd, walls, posts, floor, floor_refl, surf_refl, cos_n, de,
 @njit(cache=True, nogil=True)
 def _deposits_nb(t_hit, strength, span, ray_weight, ray_beam, range_start, bin_m, n_r, n_b,
                  max_splat):  # pragma: no cover - compiled
-    """Compiled :meth:`SonarRenderer._deposits_numpy`: (idx int64, val float32) per deposit.
+    """Compiled :func:`deposits`: (idx int64, val float32) per deposit.
 
     A first pass, without branches so that it vectorises (its divisions several at a time),
     takes every ray's hit position and span in bins and its sub-sample count (0: out of

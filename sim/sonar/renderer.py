@@ -11,8 +11,7 @@ from numba import njit
 from core.fossen import J1
 from core.messages import SonarFrame, WallTruth
 from sim.sonar.config import SonarConfig
-from sim.sonar.geometry import (_elevation_pattern, _scatter_add_nb, deposits, deposits_numpy,
-                                hits, hits_numpy)
+from sim.sonar.geometry import _elevation_pattern, _scatter_add_nb, deposits, hits
 from sim.sonar.quantise import _BEAM_KERNEL, _ONE, _fused_quantise_nb, _log_lut, _overlap_quantise_nb
 from sim.sonar.speckle import speckle
 from sim.world import World
@@ -136,19 +135,6 @@ class SonarRenderer:
         return img.astype(np.float32)
 
     # ----------------------------------------------------------------- geometry
-    def _hits_numpy(self, p: np.ndarray, d: np.ndarray, dd: np.ndarray, world: World
-                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Nearest hit of every ray, numpy reference: :func:`sim.sonar.geometry.hits_numpy`."""
-        return hits_numpy(p, d, dd, world, self.config, self._de)
-
-    def _deposits_numpy(self, t_hit: np.ndarray, strength: np.ndarray, span: np.ndarray
-                        ) -> tuple[np.ndarray, np.ndarray]:
-        """Echo deposits, numpy reference: :func:`sim.sonar.geometry.deposits_numpy`."""
-        cfg = self.config
-        return deposits_numpy(t_hit, strength, span, self._ray_weight, self._ray_beam,
-                              cfg.range_start, cfg.bin_m, self.n_bins, self.n_beams,
-                              self._MAX_SPLAT)
-
     def _hits(self, p: np.ndarray, d: np.ndarray, dd: np.ndarray, world: World
               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Nearest hit of every ray, compiled: :func:`sim.sonar.geometry.hits`."""
@@ -243,9 +229,9 @@ class SonarRenderer:
     def _pooled_extra(self, off: int, fresh: np.ndarray, idx: np.ndarray, val: np.ndarray,
                       fish: list[tuple[slice, slice, np.ndarray]],
                       leak: tuple[np.ndarray, np.ndarray] | None) -> np.ndarray:
-        """The pooled-speckle image's sparse part, numpy: the readable reference of
-        :func:`_pooled_image_nb` (what :meth:`render` runs; a test compares the two), and
-        the blurred path's. Fills ``self._extra`` and ``self._flag`` (pixel = col[row] *
+        """The pooled-speckle image's sparse part, numpy: the blurred path's, and the readable
+        reference of :func:`_pooled_image_nb` (what :meth:`render` runs; a test compares the
+        two, tests/sonar_reference.py). Fills ``self._extra`` and ``self._flag`` (pixel = col[row] *
         speck + extra; extra holds the body bins, the hit bins (fresh speckle), fish and
         sidelobes; flag marks the rows that have any) and returns the pool's speckle at
         ``off``, shape (n_bins, n_beams); the caller resets extra and flag after use."""
@@ -273,20 +259,6 @@ class SonarRenderer:
             extra[leak[0]] += leak[1][:, None] * speck2[leak[0]]
             flag[leak[0]] = True
         return speck2
-
-    def _pooled_image_numpy(self, off: int, fresh: np.ndarray, idx: np.ndarray,
-                            val: np.ndarray, fish: list[tuple[slice, slice, np.ndarray]]
-                            ) -> np.ndarray:
-        """The 8-bit image :func:`_pooled_image_nb` makes, by :meth:`_pooled_extra` and
-        :func:`sim.sonar.quantise._fused_quantise_nb` (the reference a test compares)."""
-        nr, nb = self.n_bins, self.n_beams
-        speck2 = self._pooled_extra(off, fresh, idx, val, fish, self._sidelobes(idx, val))
-        image = np.empty((nr, nb), np.uint8)
-        _fused_quantise_nb(self._col, speck2, self._extra, self._flag, self._lut,
-                           self.config.beam_overlap and nb >= 3, image)
-        self._extra[self._flag] = 0.0
-        self._flag[:] = False
-        return image
 
     # ----------------------------------------------------------------- render
     def mean_image(self, eta_sonar: np.ndarray, world: World) -> np.ndarray:
