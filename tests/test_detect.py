@@ -662,8 +662,10 @@ def test_construction_loads_no_kernel_and_warm_loads_every_one_leaving_the_state
                          text=True, timeout=120)
     built, cv2_built, warmed, every, cv2_warm, same_rng, no_fix = json.loads(out.stdout.strip().splitlines()[-1])
     assert built == [] and not cv2_built
-    # _tls is compiled into _ransac, the only caller, and never dispatched on its own
-    assert warmed == [k for k in every if k != "_tls"] and len(warmed) == 6 and cv2_warm
+    # compiled into their only callers, never dispatched on their own: _tls (into _ransac),
+    # _search and _points (into _returns), core.blas's gemv (into _extent_and_ends_nb)
+    inner = ("_tls", "_search", "_points", "gemv")
+    assert warmed == [k for k in every if k not in inner] and len(warmed) == 6 and cv2_warm
     assert same_rng and no_fix
     warm_det, cold = WallDetector(), WallDetector()
     warm_det.warm()
@@ -671,3 +673,37 @@ def test_construction_loads_no_kernel_and_warm_loads_every_one_leaving_the_state
         frame = render(5.0, 20.0, seed)
         a, b = warm_det.detect(frame), cold.detect(frame)
         assert a.accepted and (a.x, a.psi, a.inliers, a.reason) == (b.x, b.psi, b.inliers, b.reason)
+
+
+def test_one_call_extent_and_ends_equal_the_three_calls_to_the_bit():
+    """An imaging frame's visible extent, its beams' ranges and the ends seen, in the one
+    compiled call detect_points makes, are what visible_extent, beam_ranges and ends_seen
+    give, to the bit: random fans and walls with ends in the fan, strays off the line,
+    returns on further lines, trims of 0-2 and 1-4 end beams."""
+    from core.detect.extent import (along_axis, beam_ranges, ends_seen, extent_and_ends,
+                                    visible_extent)
+    rng = np.random.default_rng(5)
+    seen = 0
+    for case in range(400):
+        bearings = np.unique(rng.uniform(-1.2, 1.2, int(rng.integers(8, 300))))
+        d = np.stack([np.cos(bearings), np.sin(bearings)], axis=1)
+        psi = rng.uniform(-0.8, 0.8)
+        n, c = np.array([math.cos(psi), -math.sin(psi)]), rng.uniform(0.5, 8.0)
+        pts = d * (c / (d @ n))[:, None]
+        s = pts @ along_axis(n)
+        lo, hi = np.sort(rng.uniform(-5.0, 5.0, 2))
+        keep = ((s >= lo) & (s <= hi)) | (rng.random(bearings.size) < 0.1)
+        pts = pts[keep] * rng.uniform(0.97, 1.03, (keep.sum(), 1))
+        mask = np.abs(pts @ n - c) < 0.05
+        if mask.sum() < 2:
+            continue
+        elsewhere = (rng.random(pts.shape[0]) < 0.05) & ~mask if case % 2 else None
+        trim, n_beams = int(rng.integers(0, 3)), int(rng.integers(1, 5))
+        extent, ends = extent_and_ends(pts, mask, n, c, bearings, elsewhere, 0.5, 8.0, 0.05,
+                                       trim, n_beams)
+        want = visible_extent(pts, mask, n, trim)
+        assert extent == want
+        assert ends == ends_seen(n, c, want, beam_ranges(pts, bearings, elsewhere), bearings,
+                                 0.5, 8.0, 0.05, n_beams)
+        seen += any(ends)
+    assert seen > 50

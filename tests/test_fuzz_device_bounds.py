@@ -99,7 +99,7 @@ class Work:
 
     @contextlib.contextmanager
     def counting(self):
-        s0, h0, r0 = search._search, fits._hough_votes, fits._ransac
+        s0, h0, r0 = search._returns, fits._hough_votes, fits._ransac
 
         def s(img, c0, c1, *a):
             self.samples += img.shape[0] * (c1 - c0)
@@ -113,7 +113,7 @@ class Work:
             self.tests += ij.shape[1] * p.shape[0]
             return r0(p, ij, tol)
         with pytest.MonkeyPatch.context() as mp:
-            mp.setattr(search, "_search", s)
+            mp.setattr(search, "_returns", s)
             mp.setattr(fits, "_hough_votes", h)
             mp.setattr(fits, "_ransac", r)
             yield self

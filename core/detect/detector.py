@@ -12,7 +12,7 @@ import numpy as np
 
 from core.detect.config import FITS, DetectorConfig
 from core.detect.extent import (END_BEAMS, EXTENT_TRIM, WallLine, across_the_way, beam_ranges,
-                                ends_between, ends_seen,
+                                ends_between, ends_seen, extent_and_ends,
                                 make_line, ray_ranges, visible_extent)
 from core.detect.fits import _normal_to_pose, fit_hough, fit_lsq, fit_ransac
 from core.detect.gating import FixGate
@@ -184,6 +184,9 @@ class WallDetector:
             image[rows + k, np.arange(bearings.size)] = 255
         WallDetector(cfg, compare_fits=True).detect(
             SonarFrame(0.0, image, bearings, 0.0, bin_m, source="warm-up"))
+        # a frame's line with fewer than two inliers takes the extent's separate calls
+        ranges = beam_ranges(np.array([[x, 0.0]]), bearings)
+        ends_seen(np.array([1.0, 0.0]), x, (-0.1, 0.1), ranges, bearings, lo, hi, 0.05)
 
     @property
     def compare_fits(self) -> bool:
@@ -371,7 +374,6 @@ class WallDetector:
             inl = int(np.count_nonzero(mask))
             # the RMS as np.mean gives it: numpy's (pairwise) sum over the count
             rms = math.sqrt(float(np.add.reduce(np.square(dist[mask]))) / inl) if inl else math.nan
-            extent = visible_extent(p64, mask, n1, extent_trim)
             bearings = np.asarray(bearings, dtype=np.float64)
             if cfg.max_range_m is not None:
                 r_max = min(r_max, cfg.max_range_m)
@@ -386,21 +388,28 @@ class WallDetector:
                     origins = origins[keep]
                     new_index = np.where(keep, np.cumsum(keep) - 1, -1)
                     point_beam = np.where(point_beam >= 0, new_index[np.maximum(point_beam, 0)], -1)
-            # only a line that can be a wall across the way is reported (extent.across_the_way)
             lines2 = [make_line(p64, m2, n2, c2, n1, c1, psi) for n2, c2, m2 in cands[1:]]
-            others = tuple(sorted((ln for ln in lines2 if not across_the_way(
-                p64, ln, n1, c1, extent, bearings, r_max, cfg.min_range_m)),
-                key=lambda ln: -ln.inliers))
             elsewhere = None      # the returns on the further lines, not on the wall's
             if lines2:
                 elsewhere = np.zeros(N, bool)
                 for ln in lines2:
                     elsewhere |= ln.inlier_mask
                 elsewhere &= ~mask
-            ranges = (beam_ranges(p64, bearings, elsewhere) if origins is None
-                      else ray_ranges(p64, origins, point_beam, elsewhere))
-            end_seen = ends_seen(n1, c1, extent, ranges, bearings, cfg.min_range_m, r_max,
-                                 cfg.ransac_tol_m, end_beams, origins)
+            if origins is None and inl >= 2 and bearings.shape[0] >= 2:
+                # an imaging frame: the extent, the beams' ranges and the ends in one call
+                extent, end_seen = extent_and_ends(p64, mask, np.ascontiguousarray(n1, np.float64),
+                                                   c1, bearings, elsewhere, cfg.min_range_m,
+                                                   r_max, cfg.ransac_tol_m, extent_trim, end_beams)
+            else:
+                extent = visible_extent(p64, mask, n1, extent_trim)
+                ranges = (beam_ranges(p64, bearings, elsewhere) if origins is None
+                          else ray_ranges(p64, origins, point_beam, elsewhere))
+                end_seen = ends_seen(n1, c1, extent, ranges, bearings, cfg.min_range_m, r_max,
+                                     cfg.ransac_tol_m, end_beams, origins)
+            # only a line that can be a wall across the way is reported (extent.across_the_way)
+            others = tuple(sorted((ln for ln in lines2 if not across_the_way(
+                p64, ln, n1, c1, extent, bearings, r_max, cfg.min_range_m)),
+                key=lambda ln: -ln.inliers))
             if origins is not None:   # a sweep's few beams: the end between them
                 extent = ends_between(n1, c1, extent, ranges, bearings, cfg.ransac_tol_m,
                                       end_seen, origins)

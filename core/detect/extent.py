@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from core.blas import gemv
 from core.fossen import wrap
 
 #: a return counts as on the line within this many inlier tolerances
@@ -280,6 +281,78 @@ def _ends_seen_nb(nd, da, c_o, s_o, has_o, ranges, lo, hi, r_min, r_max, on_tol,
             ok = ok and off[idx[order[q]]]
         seen[e] = ok
     return seen[0], seen[1]
+
+
+def extent_and_ends(points: np.ndarray, mask: np.ndarray, n: np.ndarray, c: float,
+                    bearings: np.ndarray, elsewhere: np.ndarray | None, r_min: float,
+                    r_max: float, tol: float, trim: int = EXTENT_TRIM,
+                    n_beams: int = END_BEAMS) -> tuple[tuple[float, float], tuple[bool, bool]]:
+    """An imaging frame's :func:`visible_extent` of the line ``n . p = c`` and the
+    :func:`ends_seen` of it on the :func:`beam_ranges` of every beam (rays from the sonar),
+    in one compiled call (:func:`_extent_and_ends_nb`): what
+    :meth:`core.detect.WallDetector.detect_points` asks of each frame, with the same
+    results as the three calls (the products with the normal and the along-axis are
+    numpy's BLAS products, :func:`core.blas.gemv`).
+
+    Parameters
+    ----------
+    points : ndarray, shape (N, 2), float64, m;  mask : ndarray, shape (N,), bool, at least
+    two inliers;  n : ndarray, shape (2,), float64, the line's unit normal;  c : its offset, m
+    bearings : ndarray, shape (M,), float64, rad, ascending, M >= 2
+    elsewhere : ndarray, shape (N,), bool, or None (as :func:`beam_ranges`)
+    r_min, r_max, tol, n_beams : as :func:`ends_seen`;  trim : as :func:`visible_extent`
+
+    Returns
+    -------
+    ((s_min, s_max), (low end seen, high end seen))
+    """
+    d = beam_directions(bearings)
+    b = bearings.view()
+    b.flags.writeable = False     # one compiled signature whether the frame's array is or not
+    if elsewhere is None:
+        got = _extent_and_ends_nb(points, mask, n, float(c), d, b, _NO_MASK, False,
+                                  float(r_min), float(r_max), ON_LINE_TOLS * tol,
+                                  _COS_MAX_INCIDENCE, END_MARGIN_M, int(trim), int(n_beams))
+    else:
+        got = _extent_and_ends_nb(points, mask, n, float(c), d, b, elsewhere, True,
+                                  float(r_min), float(r_max), ON_LINE_TOLS * tol,
+                                  _COS_MAX_INCIDENCE, END_MARGIN_M, int(trim), int(n_beams))
+    return (got[0], got[1]), (got[2], got[3])
+
+
+@njit(cache=True, nogil=True)
+def _extent_and_ends_nb(p, mask, n, c, d, bearings, elsewhere, use_elsewhere, r_min, r_max,
+                        on_tol, cos_max, margin, trim, n_beams):  # pragma: no cover - compiled
+    """Compiled :func:`extent_and_ends`: the inliers' along coordinates ``p[mask] @ a``
+    (``a = z x n``) sorted and trimmed (:func:`visible_extent`), every beam's first-return
+    range (:func:`_beam_ranges_nb`), its ``d @ n`` and ``d @ a`` (``d`` the beams'
+    directions, (M, 2)) and the ends (:func:`_ends_seen_nb`). Returns (s_min, s_max, low
+    seen, high seen)."""
+    a = np.empty(2)
+    a[0] = -n[1]
+    a[1] = n[0]
+    k = 0
+    for i in range(mask.shape[0]):
+        k += mask[i]
+    pm = np.empty((k, 2))
+    j = 0
+    for i in range(mask.shape[0]):
+        if mask[i]:
+            pm[j, 0] = p[i, 0]
+            pm[j, 1] = p[i, 1]
+            j += 1
+    s = np.sort(gemv(pm, a))
+    t = trim if s.shape[0] > 2 * trim else 0
+    lo, hi = s[t], s[s.shape[0] - 1 - t]
+    if not (math.isfinite(lo) and math.isfinite(hi)):
+        return lo, hi, False, False
+    ranges = _beam_ranges_nb(p, bearings, elsewhere, use_elsewhere)
+    nd = gemv(d, n)
+    da = gemv(d, a)
+    c_o = np.full(nd.shape[0], c)
+    lo_seen, hi_seen = _ends_seen_nb(nd, da, c_o, nd, False, ranges, lo, hi, r_min, r_max,
+                                     on_tol, cos_max, margin, n_beams)
+    return lo, hi, lo_seen, hi_seen
 
 
 def ends_between(n: np.ndarray, c: float, extent: tuple[float, float], ranges: np.ndarray,

@@ -231,9 +231,9 @@ def _first_crossings(range_major: np.ndarray, cfg: DetectorConfig, c0: int = 0,
 def _warm_search(cfg: DetectorConfig) -> None:
     """Compile, or load from numba's cache, the search (one kernel for every config) and
     its points (:meth:`core.detect.detector.WallDetector.warm`)."""
-    idx, i0, i1 = _first_crossings(np.zeros((2, 1), np.uint8), cfg)
     d = beam_directions(np.zeros(2))             # the layout first_returns passes
-    _points(idx, i0, i1, d[:, 0], d[:, 1], 1.0, 0, 0.0, 1.0)
+    kr, kb = _kernels(cfg)
+    _returns(np.zeros((2, 1), np.uint8), 0, 1, kr, kb, 1.0, d[:1, 0], d[:1, 1], 0, 0.0, 1.0)
 
 
 def first_returns(frame: SonarFrame, cfg: DetectorConfig) -> np.ndarray:
@@ -272,10 +272,24 @@ def first_returns(frame: SonarFrame, cfg: DetectorConfig) -> np.ndarray:
         c0, c1 = 0, n_beams
     if k1 - k0 < 1 or c1 - c0 < 1:
         return np.zeros((0, 2), np.float32)
-    idx, i0, i1 = _first_crossings(img[k0:k1], cfg, c0, c1)
     d = beam_directions(bearings)[c0:c1]
-    return _points(idx, i0, i1, d[:, 0], d[:, 1], float(cfg.threshold), k0,
-                   float(frame.range_start), float(frame.bin_m))
+    kr, kb = _kernels(cfg)
+    return _returns(np.ascontiguousarray(img[k0:k1]), c0, c1, kr, kb, float(cfg.threshold),
+                    d[:, 0], d[:, 1], k0, float(frame.range_start), float(frame.bin_m))
+
+
+@njit(cache=True, nogil=True)
+def _returns(img, c0, c1, kr, kb, thr, cos_b, sin_b, k0, range_start, bin_m
+             ):  # pragma: no cover - compiled
+    """:func:`first_returns`' one compiled call: the search of beams ``c0..c1`` of the gated
+    crop ``img`` (:func:`_search`, as :func:`_first_crossings` calls it) and the points of
+    its crossings (:func:`_points`). Returns (N, 2) float32."""
+    m = c1 - c0
+    idx = np.full(m, -1, np.int64)
+    i0 = np.zeros(m)
+    i1 = np.zeros(m)
+    _search(img, c0, c1, kr, kb, thr, idx, i0, i1)
+    return _points(idx, i0, i1, cos_b, sin_b, thr, k0, range_start, bin_m)
 
 
 @njit(cache=True, nogil=True)
