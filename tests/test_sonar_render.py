@@ -515,3 +515,34 @@ def test_compiled_pooled_frame_equals_its_numpy_reference_to_the_bit(case):
         assert len(fish) >= 1
     else:
         assert idx.size > fresh.size
+
+
+def test_one_call_ping_equals_the_separate_steps_to_the_bit():
+    """render()'s pooled frame, made in one compiled call (two with a fish in view), is the
+    frame of the separate steps (the hits read at the water's sound speed, the deposits, the
+    fish, the pool offset and fresh draws, the composition) byte for byte, frame after frame,
+    with fish in about half of them."""
+    from sim.sonar.renderer import _pooled_image_nb
+    cfg = SonarConfig(fish_probability=0.3, max_fish=3, sidelobe_level=0.01,
+                      water_sound_speed=1480.0)
+    world = World(walls=(Wall((6.0, 0.0), 0.0, half_length=2.0), Wall((0.0, 5.0), 90.0)),
+                  floor_depth=3.0, posts=(Post((3.0, 0.5), 0.15),))
+    one, steps = (SonarRenderer(cfg, np.random.default_rng(7)) for _ in range(2))
+    n_fish = 0
+    for k in range(20):
+        eta = pose(0.1 * k, -0.05 * k, z=1.0, psi_deg=3.0 * k - 20.0, theta=0.02)
+        got = one.render(0.5 * k, eta, world).image
+        r = steps
+        t_hit, strength, span = r._hits_read(eta, world)
+        idx, val = r._deposits(t_hit, strength, span)
+        fish = r._fish(t_hit)
+        n_fish += bool(fish)
+        off = int(r._rng_speckle.integers(0, r._pool.size - r.n_bins * r.n_beams + 1))
+        fresh = r._speckle(r._rng_speckle, 2 * r.n_rays)
+        want = np.empty_like(got)
+        boxes, patches = r._fish_arrays(fish)
+        _pooled_image_nb(r._col, r._static_flat, r._pool, off, fresh, r._body_idx, r._body_val,
+                         idx, val, boxes, patches, cfg.sidelobe_level, r._sig, r._seen, r._extra,
+                         r._flag, r._lut, True, want)
+        np.testing.assert_array_equal(got, want)
+    assert 5 <= n_fish <= 15

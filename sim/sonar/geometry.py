@@ -21,11 +21,18 @@ def _elevation_pattern(e: np.ndarray, bw: float) -> np.ndarray:
     return np.sinc(x / math.pi) ** 2  # np.sinc(y) = sin(pi y)/(pi y)
 
 
-def hits(p: np.ndarray, d: np.ndarray, dd: np.ndarray, world: World, cfg: SonarConfig,
-         de: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Nearest hit of every ray (ray/plane and ray/cylinder intersections), compiled
-    (:func:`_hits_nb`; its numpy reference is tests/sonar_reference.py's ``hits_numpy``, whose
-    docstring gives the equations)."""
+def hit_tables(p: np.ndarray, world: World) -> tuple[np.ndarray, np.ndarray]:
+    """The walls and posts a head at ``p`` can see, as :func:`_hits_nb` reads them.
+
+    Returns
+    -------
+    walls : ndarray (n_w, 8)
+        nx, ny, distance, ax, ay, s0 (the head's along-wall coordinate), half length,
+        reflectivity of every wall the head is in front of (walls are seen from the water
+        side only).
+    posts : ndarray (n_p, 4)
+        ox, oy (head - axis), radius, reflectivity of every post the head is not inside.
+    """
     walls = []
     for w in world.walls:
         dist = w.distance(p[:2])
@@ -40,11 +47,20 @@ def hits(p: np.ndarray, d: np.ndarray, dd: np.ndarray, world: World, cfg: SonarC
         ox, oy = p[0] - post.point[0], p[1] - post.point[1]
         if ox * ox + oy * oy - post.radius ** 2 > 0.0:   # not inside the post
             posts.append((ox, oy, post.radius, post.reflectivity))
+    return (np.array(walls, dtype=np.float64).reshape(-1, 8),
+            np.array(posts, dtype=np.float64).reshape(-1, 4))
+
+
+def hits(p: np.ndarray, d: np.ndarray, dd: np.ndarray, world: World, cfg: SonarConfig,
+         de: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Nearest hit of every ray (ray/plane and ray/cylinder intersections), compiled
+    (:func:`_hits_nb`; its numpy reference is tests/sonar_reference.py's ``hits_numpy``, whose
+    docstring gives the equations)."""
+    walls, posts = hit_tables(p, world)
     n = d.shape[1]
     t_hit, strength, span = np.empty(n), np.empty(n), np.empty(n)
     _hits_nb(np.ascontiguousarray(p, dtype=np.float64), np.ascontiguousarray(d), np.ascontiguousarray(dd),
-             np.array(walls, dtype=np.float64).reshape(-1, 8),
-             np.array(posts, dtype=np.float64).reshape(-1, 4), float(world.floor_depth),
+             walls, posts, float(world.floor_depth),
              float(cfg.floor_reflectivity), float(cfg.surface_reflectivity),
              float(cfg.cos_exponent), float(de), t_hit, strength, span)
     return t_hit, strength, span

@@ -11,7 +11,8 @@ from numba import njit
 from core.fossen import J1
 from core.messages import SonarFrame, WallTruth
 from sim.sonar.config import SonarConfig
-from sim.sonar.geometry import _elevation_pattern, _scatter_add_nb, deposits, hits
+from sim.sonar.geometry import (_deposits_nb, _elevation_pattern, _hits_nb, _scatter_add_nb, deposits,
+                                hit_tables, hits)
 from sim.sonar.quantise import _BEAM_KERNEL, _ONE, _fused_quantise_nb, _log_lut, _overlap_quantise_nb
 from sim.sonar.speckle import speckle
 from sim.world import World
@@ -85,6 +86,8 @@ class SonarRenderer:
         self._sig = np.zeros(nr * nb, np.float32)       # sparse signal, reset after use
         self._seen = np.zeros(nr * nb, np.uint8)        # the bins done (_pooled_image_nb)
         self._static_flat = self._static.reshape(-1)
+        # every ray's hit (range, strength, span), written by _ping_nb each frame
+        self._t_hit, self._strength, self._span = (np.empty(self.n_rays) for _ in range(3))
         self._pool = None
         if cfg.speckle_pool and cfg.speckle_looks > 0:
             self._pool = self._speckle(self._rng_speckle, 4 * nr * nb + 1, stride=nb)
@@ -166,15 +169,27 @@ class SonarRenderer:
         list of (rows, cols, patch)
             Mean intensity ``patch`` (float32) to add at ``image[rows, cols]``.
         """
+        return self._fish_at(t_hit, self._fish_draws())
+
+    def _fish_draws(self) -> np.ndarray | None:
+        """This frame's clutter draws, (max_fish, 6) uniforms (none with ``max_fish`` 0), or
+        None when no slot has a fish (most frames): the draws are made either way."""
+        cfg = self.config
+        if cfg.max_fish == 0:
+            return None
+        u = self._rng_clutter.random((cfg.max_fish, 6))
+        if cfg.fish_probability == 0.0 or not (u[:, 0] < cfg.fish_probability).any():
+            return None
+        return u
+
+    def _fish_at(self, t_hit: np.ndarray, u: np.ndarray | None
+                 ) -> list[tuple[slice, slice, np.ndarray]]:
+        """The fish of the clutter draws ``u`` (:meth:`_fish_draws`; None: none) nearer than
+        their beam's first hit: :meth:`_fish`."""
         cfg = self.config
         out: list[tuple[slice, slice, np.ndarray]] = []
-        if cfg.max_fish == 0:
+        if u is None:
             return out
-        u = self._rng_clutter.random((cfg.max_fish, 6))
-        if cfg.fish_probability == 0.0:
-            return out
-        if not (u[:, 0] < cfg.fish_probability).any():
-            return out                                      # no fish this frame (most)
         nr, nb = self.n_bins, self.n_beams
         first = np.min(t_hit.reshape(nb, cfg.n_elevation_rays), axis=1)
         first = np.minimum(first, cfg.range_start + nr * cfg.bin_m)
@@ -310,6 +325,8 @@ class SonarRenderer:
             raise ValueError(f"SonarRenderer.render: t={t!r} is not a finite number")
         cfg = self.config
         nr, nb = self.n_bins, self.n_beams
+        if self._pool is not None and not cfg.blur:
+            return self._frame(t, eta, world, self._pooled_ping(eta, world))
         t_hit, strength, span = self._hits_read(eta, world)
         idx, val = self._deposits(t_hit, strength, span)
         fish = self._fish(t_hit)
@@ -318,15 +335,6 @@ class SonarRenderer:
             # pool speckle on the static part, fresh speckle on the (sparse) hit bins
             off = int(self._rng_speckle.integers(0, self._pool.size - nr * nb + 1))
             fresh = self._speckle(self._rng_speckle, 2 * self.n_rays)
-            if not cfg.blur:
-                image = np.empty((nr, nb), np.uint8)
-                boxes, patches = self._fish_arrays(fish)
-                _pooled_image_nb(self._col, self._static_flat, self._pool, off, fresh,
-                                 self._body_idx, self._body_val, idx, val, boxes, patches,
-                                 float(cfg.sidelobe_level), self._sig, self._seen, self._extra,
-                                 self._flag,
-                                 self._lut, cfg.beam_overlap and nb >= 3, image)
-                return self._frame(t, eta, world, image)
             speck2 = self._pooled_extra(off, fresh, idx, val, fish, self._sidelobes(idx, val))
             np.multiply(self._col[:, None], speck2, out=inten)
             inten += self._extra
@@ -354,6 +362,38 @@ class SonarRenderer:
         image = np.empty((nr, nb), np.uint8)
         _overlap_quantise_nb(inten, self._lut, overlap, image)
         return self._frame(t, eta, world, image)
+
+    def _pooled_ping(self, eta: np.ndarray, world: World) -> np.ndarray:
+        """The 8-bit image of a pooled-speckle frame without blur (what :meth:`render` makes
+        of most frames): the rays turned to the head's pose (numpy's products), then their
+        hits, deposits, the composition and the 8-bit levels in one compiled call
+        (:func:`_ping_nb`); a frame with a fish in view in two (the fish need the hits). The
+        same draws, in each stream's order, and the same image as the separate steps."""
+        cfg = self.config
+        nr, nb = self.n_bins, self.n_beams
+        u = self._fish_draws()
+        off = int(self._rng_speckle.integers(0, self._pool.size - nr * nb + 1))
+        fresh = self._speckle(self._rng_speckle, 2 * self.n_rays)
+        R = J1(eta[3], eta[4], eta[5])
+        p = np.ascontiguousarray(eta[:3])
+        walls, posts = hit_tables(p, world)
+        image = np.empty((nr, nb), np.uint8)
+        boxes, patches = _NO_BOXES, _NO_PATCHES
+        args = (p, R @ self._dirs, R @ self._ddirs, walls, posts, float(world.floor_depth),
+                float(cfg.floor_reflectivity), float(cfg.surface_reflectivity),
+                float(cfg.cos_exponent), self._de, self._range_read, self._t_hit,
+                self._strength, self._span, self._ray_weight, self._ray_beam,
+                float(cfg.range_start), float(cfg.bin_m), self._MAX_SPLAT, self._col,
+                self._static_flat, self._pool, off, fresh, self._body_idx, self._body_val)
+        scratch = (float(cfg.sidelobe_level), self._sig, self._seen, self._extra, self._flag,
+                   self._lut, cfg.beam_overlap and nb >= 3, image)
+        stage = 0
+        if u is not None:                       # a fish, perhaps: it needs the hits first
+            _ping_nb(1, *args, boxes, patches, *scratch)
+            boxes, patches = self._fish_arrays(self._fish_at(self._t_hit, u))
+            stage = 2
+        _ping_nb(stage, *args, boxes, patches, *scratch)
+        return image
 
     def _frame(self, t: float, eta: np.ndarray, world: World, image: np.ndarray) -> SonarFrame:
         """Wrap an image as a SonarFrame with the truth of the wall the head faces."""
@@ -443,3 +483,31 @@ def _pooled_image_nb(col, static, pool, off, fresh, body_idx, body_val, idx, val
             for b in range(n_b):
                 extra[k, b] = 0.0
             flag[k] = False
+
+
+@njit(cache=True, nogil=True)
+def _ping_nb(stage, p, d, dd, walls, posts, floor, floor_refl, surf_refl, cos_n, de,
+             range_read, t_hit, strength, span, ray_weight, ray_beam, range_start, bin_m,
+             max_splat, col, static, pool, off, fresh, body_idx, body_val, boxes, patches,
+             sidelobe, sig, seen, extra, flag, lut, overlap, out):  # pragma: no cover - compiled
+    """One pooled-speckle frame in one call (:meth:`SonarRenderer._pooled_ping`): every
+    ray's hit (:func:`sim.sonar.geometry._hits_nb`, into ``t_hit``, ``strength``, ``span``),
+    its range as the head reads it (``x range_read`` when not 1), the echo deposits
+    (:func:`sim.sonar.geometry._deposits_nb`) and the composed, quantised image
+    (:func:`_pooled_image_nb`, into ``out``). ``stage`` 1: the hits only; 2: the rest, from
+    the hits already in ``t_hit``, ``strength``, ``span``; 0: all of it. The arguments are
+    those of the three kernels, in their order."""
+    n_r, n_b = out.shape
+    if stage != 2:
+        _hits_nb(p, d, dd, walls, posts, floor, floor_refl, surf_refl, cos_n, de,
+                 t_hit, strength, span)
+        if range_read != 1.0:
+            for i in range(t_hit.shape[0]):
+                t_hit[i] = t_hit[i] * range_read
+                span[i] = span[i] * range_read
+        if stage == 1:
+            return
+    idx, val = _deposits_nb(t_hit, strength, span, ray_weight, ray_beam, range_start, bin_m,
+                            n_r, n_b, max_splat)
+    _pooled_image_nb(col, static, pool, off, fresh, body_idx, body_val, idx, val, boxes,
+                     patches, sidelobe, sig, seen, extra, flag, lut, overlap, out)
