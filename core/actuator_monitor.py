@@ -201,6 +201,132 @@ def surge_window(ring: np.ndarray, head: int, n: int, sum_f: float, sum_x: float
             unexplained_surge_force(m11, ring[head, 1], u, span, sum_f / n))
 
 
+#: the monitor's sums, timers and verdict in its state vector
+#: :attr:`SurgeResponseMonitor._st` (floats: a time not set is NaN, a flag 0 or 1), which the
+#: compiled :func:`surge_step` reads and writes in place; the monitor's attributes of the same
+#: names (``_sum_f``, ... ``faulty_since``) read and set them
+STATE_SLOTS = ("_head", "_n", "_sum_f", "_sum_x", "_sum_c", "_bad_since", "_good_since",
+               "_bad_dir", "command_N", "residual_N", "closing_mps", "faulty", "direction",
+               "faulty_since")
+(_HEAD, _N, _SUM_F, _SUM_X, _SUM_C, _BAD_SINCE, _GOOD_SINCE, _BAD_DIR, _COMMAND, _RESIDUAL,
+ _CLOSING, _FAULTY, _DIRECTION, _FAULTY_SINCE) = range(len(STATE_SLOTS))
+#: the thresholds in the last row of the monitor's constants as :func:`surge_step` takes
+#: them (:attr:`SurgeResponseMonitor._k`: the rows of the model's M, then its Dl, Dq, then
+#: these; one array, so one argument)
+CONFIG_SLOTS = ("window_s", "detect_s", "clear_s", "cmd_min_N", "residual_min_N",
+                "closing_min_mps")
+#: :func:`surge_step`'s verdict codes: nothing, the fault, the recovery
+EVENTS = (None, "fault", "recovered")
+#: :func:`surge_step`'s codes for what it left to its caller: the ring full, the window to
+#: empty (a value not finite)
+RING_FULL, RESTART = -1, -2
+
+
+@njit(cache=True)
+def surge_step(ring: np.ndarray, st: np.ndarray, k: np.ndarray, t: float, X: float, u: float,
+               v: float, w: float, p: float, q: float, r: float, closing_mps: float) -> int:
+    """One tick of the monitor (:meth:`SurgeResponseMonitor.update`), compiled (numba): the
+    window stepped (:func:`surge_window`) and the verdict judged (the module docstring's
+    rules), the state vector ``st`` (:data:`STATE_SLOTS`) written in place.
+
+    Parameters
+    ----------
+    ring : ndarray, shape (rows, 5)
+        The window (:func:`surge_window`).
+    st : ndarray, shape (14,)
+        The sums, timers and verdict (:data:`STATE_SLOTS`).
+    k : ndarray, shape (9, 6)
+        The nominal model's M (rows 0-5; M_11 its first), Dl and Dq
+        (:attr:`core.control.NominalModel.terms`), then the thresholds
+        (:data:`CONFIG_SLOTS`, :class:`SurgeMonitorConfig`).
+    t, X, u, v, w, p, q, r, closing_mps : float
+        The tick's time (s), surge thrust sent (N), body velocity (m/s, rad/s) and closing
+        speed of the sonar point (m/s, NaN if unknown).
+
+    Returns
+    -------
+    int
+        1 when the surge has just been judged not responding, 2 when it has just been judged
+        responding again, 0 otherwise (:data:`EVENTS`); nothing done: :data:`RESTART` when
+        the thrust or the velocity is not finite (no DVL velocity: the balance cannot be
+        made; the caller empties the window), :data:`RING_FULL` when the ring has no room for
+        the entry (the caller enlarges it and calls again).
+
+    Notes
+    -----
+    The comparisons and sums are Python's, in its order: the same bits as the Python this
+    replaced.
+    """
+    if not (np.isfinite(X) and np.isfinite(u) and np.isfinite(v) and np.isfinite(w)
+            and np.isfinite(p) and np.isfinite(q) and np.isfinite(r)):
+        return RESTART
+    n = int(st[_N])
+    if n == ring.shape[0]:
+        return RING_FULL
+    cfg = k[8]
+    window_s, detect_s, clear_s = cfg[0], cfg[1], cfg[2]
+    cmd_min, residual_min, closing_min = cfg[3], cfg[4], cfg[5]
+    c = closing_mps if np.isfinite(closing_mps) else 0.0
+    head, n, sum_f, sum_x, sum_c, full, command, closing, residual = surge_window(
+        ring, int(st[_HEAD]), n, st[_SUM_F], st[_SUM_X], st[_SUM_C], t, X, u, v, w, p, q, r,
+        c, k[:6], k[6], k[7], window_s, k[0, 0])
+    st[_HEAD], st[_N], st[_SUM_F], st[_SUM_X], st[_SUM_C] = head, n, sum_f, sum_x, sum_c
+    if not full:
+        return 0
+    st[_COMMAND], st[_CLOSING], st[_RESIDUAL] = command, closing, residual
+    if st[_FAULTY] == 0.0:
+        # +1: astern commanded, pushed ahead, closing; -1: the mirror image
+        d = 0
+        if command <= -cmd_min and residual >= residual_min and closing >= closing_min:
+            d = 1
+        elif -command <= -cmd_min and -residual >= residual_min and -closing >= closing_min:
+            d = -1
+        if d == 0 or d != st[_BAD_DIR]:
+            st[_BAD_DIR] = d
+            st[_BAD_SINCE] = t if d != 0 else np.nan
+            return 0
+        if t - st[_BAD_SINCE] >= detect_s:
+            st[_FAULTY], st[_FAULTY_SINCE], st[_GOOD_SINCE] = 1.0, t, np.nan
+            st[_DIRECTION] = d
+            return 1
+        return 0
+    good = abs(command) >= cmd_min and abs(residual) < 0.5 * residual_min
+    if not good:
+        st[_GOOD_SINCE] = np.nan
+        return 0
+    if np.isnan(st[_GOOD_SINCE]):
+        st[_GOOD_SINCE] = t
+    if t - st[_GOOD_SINCE] >= clear_s:
+        st[_FAULTY], st[_FAULTY_SINCE], st[_BAD_SINCE] = 0.0, np.nan, np.nan
+        st[_DIRECTION], st[_BAD_DIR] = 0.0, 0.0
+        return 2
+    return 0
+
+
+class _Slot:
+    """A monitor attribute kept in its state vector ``_st`` (:data:`STATE_SLOTS`): a float,
+    a time or None (NaN), an int, or a flag, read and set as the Python value."""
+
+    __slots__ = ("i", "kind")
+
+    def __init__(self, name: str, kind: str) -> None:
+        self.i, self.kind = STATE_SLOTS.index(name), kind
+
+    def __get__(self, obj, cls=None):
+        if obj is None:
+            return self
+        x = obj._st.item(self.i)
+        kind = self.kind
+        if kind == "f":
+            return x
+        if kind == "t":
+            return None if math.isnan(x) else x
+        return int(x) if kind == "i" else x != 0.0
+
+    def __set__(self, obj, value) -> None:
+        obj._st[self.i] = (math.nan if value is None else float(value))
+
+
 class SurgeResponseMonitor:
     """Watches the surge thrust response tick by tick (module docstring).
 
@@ -218,15 +344,30 @@ class SurgeResponseMonitor:
     faulty : bool, surge not responding
     direction : +1 pushed ahead (towards the wall), -1 pushed astern, 0 while not faulty
 
-    The window is a ring of floats (``_buf``) stepped by the compiled :func:`surge_window`,
-    nothing allocated a tick; :meth:`state` gives it as the deque of entries a recording's
-    start state has always held, and :meth:`restore` takes that deque back.
+    The window is a ring of floats (``_buf``), its sums, timers and verdict a vector of
+    floats (``_st``, :data:`STATE_SLOTS`: the attributes above and the window's place, sums
+    and timers read and set it), both stepped in place by one compiled call a tick
+    (:func:`surge_step`), nothing allocated; :meth:`state` gives the window as the deque of
+    entries a recording's start state has always held and the rest by name, and
+    :meth:`restore` takes them back.
     """
+
+    _head, _n = _Slot("_head", "i"), _Slot("_n", "i")
+    _sum_f, _sum_x, _sum_c = _Slot("_sum_f", "f"), _Slot("_sum_x", "f"), _Slot("_sum_c", "f")
+    _bad_since, _good_since = _Slot("_bad_since", "t"), _Slot("_good_since", "t")
+    _bad_dir, direction = _Slot("_bad_dir", "i"), _Slot("direction", "i")
+    command_N, residual_N = _Slot("command_N", "f"), _Slot("residual_N", "f")
+    closing_mps, faulty = _Slot("closing_mps", "f"), _Slot("faulty", "b")
+    faulty_since = _Slot("faulty_since", "t")
 
     def __init__(self, model, config: SurgeMonitorConfig | None = None) -> None:
         self.model = model
-        self.config = config or SurgeMonitorConfig()
+        self.config = cfg = config or SurgeMonitorConfig()
         self._m11 = float(model.M[0, 0])
+        self._k = np.vstack([model.M, model.Dl, model.Dq,
+                             [cfg.window_s, cfg.detect_s, cfg.clear_s, cfg.cmd_min_N,
+                              cfg.residual_min_N, cfg.closing_min_mps]]).astype(float)
+        self._st = np.zeros(len(STATE_SLOTS))
         self.reset()
 
     def reset(self) -> None:
@@ -236,7 +377,7 @@ class SurgeResponseMonitor:
         self.command_N = self.residual_N = self.closing_mps = math.nan
         self.faulty = False
         self.direction = 0
-        self.faulty_since: float | None = None
+        self.faulty_since = None
 
     _STATE = ("_buf", "_sum_f", "_sum_x", "_sum_c", "_bad_since", "_good_since", "_bad_dir",
               "command_N", "residual_N", "closing_mps", "faulty", "direction", "faulty_since")
@@ -271,8 +412,7 @@ class SurgeResponseMonitor:
         """Empty the window and the timers running on it (the verdict stays)."""
         self._head = self._n = 0
         self._sum_f = self._sum_x = self._sum_c = 0.0
-        self._bad_since: float | None = None
-        self._good_since: float | None = None
+        self._bad_since = self._good_since = None
         self._bad_dir = 0
 
     def warm(self) -> None:
@@ -292,51 +432,17 @@ class SurgeResponseMonitor:
         "fault" when the surge has just been judged not responding, "recovered" when it has
         just been judged responding again, else None.
         """
-        cfg = self.config
         u, v, w, p, q, r = nu if type(nu) is tuple else np.asarray(nu, dtype=float).tolist()
-        isfinite = math.isfinite
-        if not (isfinite(X) and isfinite(u) and isfinite(v) and isfinite(w) and isfinite(p)
-                and isfinite(q) and isfinite(r)):
-            self._restart_window()   # no DVL velocity: the balance cannot be made; start over
-            return None
-        if self._n == len(self._buf):   # (room for the next entry: the ring doubles)
-            self._set_window(self.window())
-        model, c = self.model, (closing_mps if isfinite(closing_mps) else 0.0)
-        (self._head, self._n, self._sum_f, self._sum_x, self._sum_c, full, command, closing,
-         residual) = surge_window(self._buf, self._head, self._n, self._sum_f, self._sum_x,
-                                  self._sum_c, t, float(X), u, v, w, p, q, r, c, model.M,
-                                  model.Dl, model.Dq, cfg.window_s, self._m11)
-        if not full:
-            return None
-        self.command_N, self.closing_mps, self.residual_N = command, closing, residual
-        if not self.faulty:
-            # +1: astern commanded, pushed ahead, closing; -1: the mirror image
-            for d in (1, -1):
-                if (d * command <= -cfg.cmd_min_N and d * residual >= cfg.residual_min_N
-                        and d * closing >= cfg.closing_min_mps):
-                    break
-            else:
-                d = 0
-            if d == 0 or d != self._bad_dir:
-                self._bad_dir = d
-                self._bad_since = t if d else None
+        code = surge_step(self._buf, self._st, self._k, t, float(X), u, v, w, p, q, r,
+                          closing_mps)
+        if code < 0:
+            if code == RESTART:   # no DVL velocity: the balance cannot be made; start over
+                self._restart_window()
                 return None
-            if t - self._bad_since >= cfg.detect_s:
-                self.faulty, self.faulty_since, self._good_since = True, t, None
-                self.direction = d
-                return "fault"
-            return None
-        good = abs(command) >= cfg.cmd_min_N and abs(residual) < 0.5 * cfg.residual_min_N
-        if not good:
-            self._good_since = None
-            return None
-        if self._good_since is None:
-            self._good_since = t
-        if t - self._good_since >= cfg.clear_s:
-            self.faulty, self.faulty_since, self._bad_since = False, None, None
-            self.direction, self._bad_dir = 0, 0
-            return "recovered"
-        return None
+            self._set_window(self.window())   # (no room for the next entry: the ring doubles)
+            code = surge_step(self._buf, self._st, self._k, t, float(X), u, v, w, p, q, r,
+                              closing_mps)
+        return EVENTS[code]
 
     def summary(self) -> str:
         """The figures of the verdict, for alerts and mode reasons."""

@@ -114,6 +114,12 @@ def test_every_attribute_of_the_engine_and_its_parts_is_state_or_declared_not(se
         obj = eng if path == "engine" else component(eng, path)
         names = set(vars(obj)) if hasattr(obj, "__dict__") else set()
         names |= {s for c in type(obj).__mro__ for s in getattr(c, "__slots__", ()) if hasattr(obj, s)}
+        # attributes a class keeps in a vector of the instance through data descriptors (the
+        # surge monitor's sums, timers and verdict in its _st: core.actuator_monitor._Slot)
+        names |= {k for c in type(obj).__mro__ for k, v in vars(c).items()
+                  if hasattr(type(v), "__set__") and not isinstance(v, property)
+                  and not k.startswith("__")
+                  and hasattr(obj, k)}
         state = set(ENGINE_STATE) if path == "engine" else set(obj.state())
         declared = set(NOT_STATE[path])
         children = {c.split(".")[-1] for c in COMPONENTS

@@ -72,5 +72,5 @@ def test_without_the_warm_up_the_laws_and_the_detector_load_mid_trial():
     compiled laws, the surge monitor's window and the detector's fits."""
     got = _probe("wall-end", warm=False, seconds=10.0)
     for kernel in ("core.control.control_tick", "core.control.dynamic_control",
-                   "core.actuator_monitor.surge_window", "core.detect.fits._ransac"):
+                   "core.actuator_monitor.surge_step", "core.detect.fits._ransac"):
         assert kernel in got["loaded_mid_trial"], got

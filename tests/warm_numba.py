@@ -43,7 +43,7 @@ def warm_laws() -> None:
     control.WallFollower(model).step(2.6, 0.0, 0.8, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, dt=0.02)
     control.WallFollower(model).integrate((0.0, 0.0, 0.1), 0.02, (False, False, True))
     surge_model_force(1.0, nu, model.terms)
-    SurgeResponseMonitor(model).update(0.0, 1.0, nu, 0.0)   # (its window, surge_window)
+    SurgeResponseMonitor(model).update(0.0, 1.0, nu, 0.0)   # (its step, surge_step)
     gemv(M, nu), gemv(M.T, nu)
     from sim.truth import true_wall_state         # the runs' truth (sim.truth.wall_states)
     from sim.world import Wall

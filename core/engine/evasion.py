@@ -30,12 +30,18 @@ class Evasion:
         dvl_t = self._nav_t.get("dvl")
         if dvl_t is None or not t - dvl_t <= DVL_FRESH_S:
             return self.surge_monitor.update(t, float(self.tau[0]), _NO_NU, math.nan)
-        u, v, w, r = _finite(est.u), _finite(est.v), _finite(est.w), _finite(est.r)
+        u, v, w, r, phi, theta = est.u, est.v, est.w, est.r, est.phi, est.theta
+        try:   # each _finite'd: the same six when all are finite numbers (the fusion's are)
+            finite = math.isfinite(u + v + w + r + phi + theta)
+        except TypeError:
+            finite = False
+        if not finite:
+            u, v, w, r = _finite(u), _finite(v), _finite(w), _finite(r)
+            phi, theta = _finite(phi), _finite(theta)
         closing = math.nan
         if math.isfinite(est.psi):
-            l = self.follower.lever_arm[0]
-            closing = -distance_rate(est.psi, _finite(est.phi), _finite(est.theta),
-                                     (u, v + l * r, w))
+            closing = -distance_rate(est.psi, phi, theta,
+                                     (u, v + self.follower.lever_arm[0] * r, w))
         return self.surge_monitor.update(t, float(self.tau[0]), (u, v, w, 0.0, 0.0, r), closing)
 
     def _evade_control(self, est: Estimate) -> np.ndarray:

@@ -111,9 +111,13 @@ NOT_STATE: dict[str, dict[str, tuple[str, str]]] = {
         "model": (CONFIG, "EngineConfig.model"),
         "config": (CONFIG, "the constructor's"),
         "_m11": (CONFIG, "the model's M_11, read once"),
+        "_k": (CONFIG, "the model's M, Dl, Dq and the config's thresholds as the compiled "
+                       "step takes them"),
         "_head": (DERIVED, "where the window starts in its ring _buf (state() gives the "
                            "window's entries in order; restore() starts them at 0)"),
         "_n": (DERIVED, "the window's entries in its ring _buf (likewise)"),
+        "_st": (DERIVED, "_head, _n and the state() items _sum_f ... faulty_since as one "
+                         "vector for the compiled step (each read and set by its name)"),
     },
     "tuning": {
         "tau_max": (CONFIG, "the model's"),
