@@ -71,6 +71,7 @@ def measure(duration: float, repeats: int) -> dict[str, list[float]]:
         if now["noop"] and "guards" not in self.__dict__:
             self.guards = {k: (_noop if k in now["noop"] else f) for k, f in GUARDS.items()}
             self.actions = {k: (_noop if k in now["noop"] else f) for k, f in ACTIONS.items()}
+            self.__dict__.pop("_walk_of", None)   # (the walks built from the real ones)
         if not now["health"]:
             self._health_t = t
         t0 = time.thread_time()

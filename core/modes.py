@@ -309,6 +309,12 @@ class Transition:
         the mode stays (the reason changes), or with no mode (``to`` None).
     alert_text : str
         That alert's text, ``str.format`` with ``mode`` (the new one) and ``reason``.
+    needs : str
+        A guard that gives None only when ``guard`` would ("" none): what the row's guard
+        needs to give a reason at all (the surge monitor's fault, something seen ahead). The
+        tick's walk judges it first, once for rows in a row that share it, and skips their
+        guards when it gives None (``Engine._walk``); tests/test_mode_table.py checks the
+        claim tick by tick.
     """
 
     frm: tuple[Mode, ...] | None
@@ -325,6 +331,7 @@ class Transition:
     settles: bool = False
     level: str = ""
     alert_text: str = "{mode}: {reason}"
+    needs: str = ""
 
     def leaves(self, mode: str) -> bool:
         """The row is judged in ``mode``."""
@@ -394,18 +401,20 @@ TRANSITIONS: tuple[Transition, ...] = (
                when='the surge monitor\'s fault the other way (commanded ahead, pushed astern): "surge not responding at 3.10 m from the wall: ... N astern"',
                does='an "alarm"; below the standoff + 0.2 m nothing more (it is moving away)',
                frm_text='any of SERVOING, WALL END, CORNER, TOO NEAR', to_text='(alarm)',
-               guard='surge_pushed_astern', level='alarm', alert_text='{reason}'),
+               guard='surge_pushed_astern', level='alarm', alert_text='{reason}',
+               needs='surge_fault'),
     Transition(WALL, M.FAILSAFE, 'evasion',
                when='the mirror image: commanded 10 N ahead, pushed 20 N astern, opening (running away from the wall), x >= standoff + 0.2 m',
                does="disarmed at once, where it is (within the sonar's reach for the operator's re-arm)",
                sketch='X >= 10 N ahead, pushed >= 20 N astern, opening, x >= 1.2 m: disarmed at once', frm_text='any of SERVOING, WALL END, CORNER, TOO NEAR',
                guard='surge_pushed_astern_clear_of_wall', enter='latch_surge_failsafe',
-               then='disarm_link', settles=True),
+               then='disarm_link', settles=True, needs='surge_fault'),
     Transition(WALL, M.TOO_NEAR, 'evasion',
                when="**surge not responding** (`core.actuator_monitor`): for 1 s the 2 s mean of X is 10 N or more astern, the vehicle is pushed ahead 20 N or more beyond what the nominal model's surge row allows (`M_11 du/dt = X - (C nu)_1 - (D nu)_1`, DVL u) and its sonar point closes on the wall at >= 0.05 m/s",
                does='an "alarm" with the figures; eqs. 7-8 cannot back off, so what still works: yaw to `evasion_heading` (atan of the stuck surge\'s terminal speed over full sway\'s, + 20 deg, within 45-80 deg), full sway off the wall, surge half astern, depth held; the yaw row cancels the crabbing hull\'s Munk moment (`evasion_control`)',
                sketch='surge not responding (1 s: X >= 10 N astern, pushed >= 20 N ahead of the model, closing >= 0.05 m/s): turn 45-80 deg, full sway off the wall, surge half astern', frm_text='any of SERVOING, WALL END, CORNER, TOO NEAR', to_text='TOO NEAR (evasion)',
-               guard='surge_not_responding', enter='start_evasion', settles=True),
+               guard='surge_not_responding', enter='start_evasion', settles=True,
+               needs='surge_fault'),
     Transition((M.TOO_NEAR,), M.SERVOING, 'evasion',
                when='the surge responds again: for 1 s |unexplained force| < 10 N with |X| >= 10 N',
                does='an "info" alert; the ladder takes over (TOO NEAR again if within the standoff)',
@@ -480,22 +489,22 @@ TRANSITIONS: tuple[Transition, ...] = (
     Transition((M.SERVOING,), M.WALL_END, 'wall',
                when='an inner corner within max(x_d, look-ahead) ahead with `corner_action` "hold" ("inner corner 2.44 m ahead: holding (corner_action hold)")',
                does='holds as WALL END (below)',
-               guard='corner_to_hold', settles=True),
+               guard='corner_to_hold', settles=True, needs='something_ahead'),
     Transition((M.SERVOING,), M.WALL_END, 'wall',
                when='a wall across the way within `wall_end_lookahead_m` (1.5 m) that is not turned',
                does='holds as WALL END (below)',
                sketch='a wall across the way within 1.5 m not turned', guard='wall_across_the_way',
-               settles=True),
+               settles=True, needs='something_ahead'),
     Transition((M.SERVOING,), None, 'wall',
                when='the wall end seen as below, `wall_end_action` "reverse": "wall ends 1.25 m ahead: reversing (ydot_d now -0.2 m/s)"',
                does='an "info" alert; `ydot_d` changes sign and it goes on',
                to_text='(reversing)', guard='wall_end_to_reverse', enter='reverse_travel',
-               settles=True, level='info', alert_text='{reason}'),
+               settles=True, level='info', alert_text='{reason}', needs='something_ahead'),
     Transition((M.SERVOING,), M.WALL_END, 'wall',
                when='the fixes see the wall end within `wall_end_lookahead_m` (1.5 m) ahead, each within 0.3 m of the one before, for `wall_end_seen_s` (0.9 s from the first to the latest on their capture times: 3 fixes in a row at 2 Hz, the first and third 1.0 s apart; with a Ping360 a fix is a sweep of any length) (not where a corner ahead will be turned)',
                does='eqs. 7-8 holding x_d, psi_d, z_d and the end 0.2 m inside the look-ahead (`wall_end_action` "hold"); "turn": a corner there is turned',
                sketch='wall end <= 1.5 m ahead for 0.9 s of fixes: hold x_d, psi_d, z_d', guard='wall_end_ahead',
-               settles=True),
+               settles=True, needs='something_ahead'),
     Transition((M.WALL_END,), M.SERVOING, 'wall',
                when='the fixes for `wall_end_clear_s` (0.9 s from the first such fix to the latest: 3 fixes in a row at 2 Hz) with neither the end within look-ahead + 0.5 m (2.0 m) nor a wall across the way within max(x_d, look-ahead) + 0.5 m (so also 0.9 s of fixes after `ydot_d` is reversed), or at once when `ydot_d` is 0',
                sketch='0.9 s of fixes with no end within 2.0 m nor a wall across within max(x_d, 1.5 m) + 0.5 m, or at once for ydot_d 0',

@@ -84,15 +84,16 @@ def test_every_name_in_the_table_is_a_registered_guard_action_or_handler():
     g, a = Engine.guards, Engine.actions
     for t in TRANSITIONS:
         if STAGES[t.stage].walked:
-            assert t.guard in g, t
+            assert t.guard in g and (not t.needs or t.needs in g), t
         else:   # an event: the engine method where it happens
-            assert callable(getattr(Engine, t.guard, None)), t
+            assert callable(getattr(Engine, t.guard, None)) and not t.needs, t
         assert all(name in a for name in (t.enter, t.then) if name), t
     for st in STAGES.values():
         assert (not st.look or st.look in a) and (not st.holds or st.holds in g), st
     assert all(not p.on_exit or p.on_exit in a for p in MODE_PROPS.values())
     # and nothing registered that no row, stage or mode names
-    named = ({t.guard for t in TRANSITIONS} | {t.enter for t in TRANSITIONS}
+    named = ({t.guard for t in TRANSITIONS} | {t.needs for t in TRANSITIONS}
+             | {t.enter for t in TRANSITIONS}
              | {t.then for t in TRANSITIONS} | {s.look for s in STAGES.values()}
              | {s.holds for s in STAGES.values()} | {p.on_exit for p in MODE_PROPS.values()})
     assert set(g) | set(a) <= named, (set(g) | set(a)) - named

@@ -72,6 +72,12 @@ def watch_surge(e, s: Situation) -> None:
 
 
 @guard
+def surge_fault(e, s: Situation) -> str | None:
+    """The surge monitor's fault this tick: what the fault rows' guards need (``needs``)."""
+    return "surge monitor's fault" if s.surge_event == "fault" else None
+
+
+@guard
 def evading(e, s: Situation) -> str | None:
     return "evading" if e.mode_state.evasion is not None else None
 

@@ -94,6 +94,11 @@ class ModeLadder:
         taken, or the stage's ``holds`` guard gives a reason after its rows)."""
         if stage.look:
             self.actions[stage.look](self, s)
+        return self._judge_rows(stage, rows, s)
+
+    def _judge_rows(self, stage, rows, s: Situation) -> bool:
+        """:meth:`_judge_stage` after the stage's look: ``rows`` (the stage's, or the rest of
+        them), then its ``holds``."""
         guards, ms = self.guards, self.mode_state
         for row in rows:
             if row.frm is not None and ms.mode not in row.frm:
@@ -112,16 +117,79 @@ class ModeLadder:
                 return self._judge_stage(stage, rows, s)
         raise KeyError(name)
 
+    def _walk(self, mode: str) -> tuple:
+        """The tick's ladder in ``mode`` while no row is taken (a guard or a look never
+        changes the mode: only a row taken does), built at its first tick in ``mode`` from
+        the table, guards and actions flown (kept in ``_walk_of``: a change of them after
+        needs it dropped): the stages judged in it (:attr:`core.modes.ModeTable.ladder`'s
+        modes), each as ``(ladder index, look or None, blocks, holds or None)``, its rows
+        judged in ``mode`` in blocks of consecutive rows that share a ``needs`` guard,
+        ``(needs or None, ((row index, row, guard), ...))``."""
+        walks = self.__dict__.setdefault("_walk_of", {})
+        guards, actions = self.guards, self.actions
+
+        def named(registry, name):   # (an unregistered name raises where it is reached)
+            return registry.get(name) or (lambda e, s: registry[name](e, s))
+
+        walk = []
+        for k, (_, stage, rows, modes) in enumerate(self.mode_table.ladder):
+            if modes is not None and mode not in modes:
+                continue
+            blocks: list = []
+            for i, row in enumerate(rows):
+                if not row.leaves(mode):
+                    continue
+                if not blocks or blocks[-1][0] != row.needs:
+                    blocks.append((row.needs, []))
+                blocks[-1][1].append((i, row, named(guards, row.guard)))
+            walk.append((k, named(actions, stage.look) if stage.look else None,
+                         tuple((named(guards, need) if need else None, tuple(rs))
+                               for need, rs in blocks),
+                         named(guards, stage.holds) if stage.holds else None))
+        walks[mode] = walk = tuple(walk)
+        return walk
+
     def _update_mode(self, t: float, est: Estimate) -> None:
         """The tick's ladder: the link health check (also while disarmed: stale alerts), then
-        the walked stages' rows of :attr:`mode_table` in order, until one ends it."""
+        the walked stages' rows of :attr:`mode_table` in order, until one ends it: the
+        mode's walk (:meth:`_walk`) until a row is taken, the rest after it in the mode it
+        leaves the ladder in (:meth:`_walk_on`)."""
         link_problem = None
         if t - self._health_t >= HEALTH_CHECK_S:
             self._health_t = t
             link_problem = self._link_problem(t)
         s = Situation(self, t, est, link_problem)
-        ms = self.mode_state
-        for _, stage, rows, modes in self.mode_table.ladder:
+        mode = self.mode_state.mode
+        try:
+            walk = self._walk_of[mode]
+        except (AttributeError, KeyError):
+            walk = self._walk(mode)
+        for k, look, blocks, holds in walk:
+            if look is not None:
+                look(self, s)
+            for needs, rows in blocks:
+                if needs is not None and needs(self, s) is None:
+                    continue   # (none of these rows' guards can give a reason)
+                for i, row, g in rows:
+                    reason = g(self, s)
+                    if reason is not None:
+                        self._walk_on(k, i, row, reason, s)
+                        return
+            if holds is not None and holds(self, s) is not None:
+                return
+
+    def _walk_on(self, k: int, i: int, row: Transition, reason: str, s: Situation) -> None:
+        """Row ``i`` of the ladder's stage ``k`` taken with ``reason``: unless it settles,
+        the rest of that stage and the stages after it, each row judged in the mode it is
+        reached in (a row taken may change the mode)."""
+        self._take(row, reason, s)
+        if row.settles:
+            return
+        ladder, ms = self.mode_table.ladder, self.mode_state
+        _, stage, rows, _ = ladder[k]
+        if self._judge_rows(stage, rows[i + 1:], s):
+            return
+        for _, stage, rows, modes in ladder[k + 1:]:
             if modes is not None and ms.mode not in modes:
                 continue   # (nothing in it leaves this mode)
             if self._judge_stage(stage, rows, s):
@@ -242,6 +310,15 @@ def corner_turned(e, s: Situation) -> str | None:
 @action
 def count_corner(e, s: Situation | None) -> None:
     e.corners_turned += 1
+
+
+@guard
+def something_ahead(e, s: Situation) -> str | None:
+    """A corner, a wall across the way or the wall's end seen ahead (by the fixes): what the
+    rows that hold, reverse or turn for one need (``needs``)."""
+    if e._corner is not None or e._candidate is not None or e._end_ahead is not None:
+        return "something ahead"
+    return None
 
 
 @guard

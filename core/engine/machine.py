@@ -170,7 +170,8 @@ class Situation:
     armed : bool
         The core armed (``Engine.armed``: by its operator, the link reporting armed).
     fix_age : float
-        Time since the last applied fix's capture, s.
+        Time since the last applied fix's capture, s (the estimate's ``fix_age_s``: the
+        estimate is the fusion's at ``t``).
     credible : bool
         A credible wall: the estimate valid and a fix within ``lost_wall_timeout_s``.
     on_dead_reckoning : bool
@@ -193,7 +194,8 @@ class Situation:
         self.found: dict = {}
         self._nav: tuple[str | None] | None = None
         self.armed: bool = engine.armed
-        self.fix_age: float = engine.fusion.fix_age(t)
+        # (the fusion's fix_age(t): the tick's estimate is propagated to this t)
+        self.fix_age: float = est.fix_age_s
         self.credible: bool = (bool(est.valid)
                                and self.fix_age <= engine.config.lost_wall_timeout_s)
         self.on_dead_reckoning: bool = engine._on_dead_reckoning

@@ -78,6 +78,8 @@ NOT_STATE: dict[str, dict[str, tuple[str, str]]] = {
         "config": (CONFIG, "EngineConfig: the recording's start configuration"),
         "model": (CONFIG, "the nominal model, EngineConfig.model"),
         "recorder": (CONFIG, "wiring"),
+        "_walk_of": (DERIVED, "the tick's ladder of each mode flown, built from the mode table "
+                              "at its first tick in it (core.engine.ladder)"),
         "scan_planner": (CONFIG, "ScanPlanner: EngineConfig.scan and the look-ahead, no state"),
         "sweep_trace": (EPHEMERAL, "display: the last beams for the console's sweep (telemetry)"),
         "_wall_clock": (CONFIG, "wiring: the wall clock for loop timing"),
