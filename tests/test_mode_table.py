@@ -235,3 +235,46 @@ def test_a_stage_skipped_outside_its_holds_in_modes_never_holds_in_them():
         given = {m for _, m, g, why in seen if g == guard and why is not None}
         assert given == set(holds_in), (guard, given)
     assert eng.mode == "FAILSAFE" and eng.mode_reason.startswith("wall lost for 3.0 s")
+
+
+@pytest.mark.parametrize("scenario, seconds, need, fired", [
+    ("full-ahead", 25.0, "surge_fault", {"surge_not_responding"}),
+    ("wall-end", 330.0, "something_ahead", {"wall_end_ahead"})])
+def test_a_rows_guard_skipped_when_its_needs_gives_none_would_give_none(scenario, seconds, need,
+                                                                       fired):
+    """``Transition.needs``: the tick's walk skips the guards of the rows that need ``need``
+    when it gives None, so each must give None then. Judged wherever the walk judges the
+    needs: every row that shares it and leaves the mode, on the tick's own Situation. The
+    surge thruster stuck full ahead from 4.5 m (tests/test_actuator_fault.py: evaded,
+    TOO NEAR) and wall-end's end of the wall (waves and a 0.03 m/s current) at fix fidelity;
+    the needs gives its reason on some ticks and the rows named fire only on those."""
+    from core.clock import run_lockstep
+    from core.engine import Engine
+    from sim.scenario import build, load_scenario, parse_scenario
+    from test_actuator_fault import FULL_AHEAD
+
+    rows = [t for t in TRANSITIONS if t.needs == need]
+    assert len(rows) >= 3
+    seen: list[tuple[float, bool, str, bool]] = []
+    real = Engine.guards[need]
+
+    def checked(e, s):
+        why = real(e, s)
+        for row in rows:
+            if row.leaves(e.mode):
+                seen.append((s.t, why is not None, row.guard,
+                             Engine.guards[row.guard](e, s) is not None))
+        return why
+
+    class CheckedEngine(Engine):
+        guards = {**Engine.guards, need: checked}
+
+    sc = (parse_scenario(FULL_AHEAD, "full-ahead", "test") if scenario == "full-ahead"
+          else load_scenario(scenario))
+    _, link, cfg = build(sc, 1, fidelity="fix")
+    eng = CheckedEngine(link, cfg)
+    assert eng.command({"op": "arm"})["ok"]
+    run_lockstep(eng, link, seconds)
+    assert not [x for x in seen if x[3] and not x[1]]   # a guard firing where its needs did not
+    assert any(x[1] for x in seen) and not all(x[1] for x in seen)
+    assert {g for _, _, g, fire in seen if fire} >= fired, seen[-5:]
