@@ -233,6 +233,10 @@ class Stage:
         stage with no ``look`` is judged only for its rows, and skipped where none of them
         leaves the mode (:attr:`ModeTable.ladder`); tests/test_mode_table.py checks the
         claim tick by tick through the latching and unlatching events.
+    needs : str
+        A guard judged after the look that gives None only when every row's guard and the
+        ``holds`` would ("" none): the tick's walk then judges none of them (as a row's
+        :attr:`Transition.needs`; tests/test_mode_table.py checks the claim tick by tick).
     """
 
     text: str
@@ -240,6 +244,7 @@ class Stage:
     look: str = ""
     holds: str = ""
     holds_in: tuple[str, ...] | None = None
+    needs: str = ""
 
 
 #: the ladder's stages, in the order the engine judges them (``Engine.tick``: commands come
@@ -251,13 +256,15 @@ STAGES: dict[str, Stage] = {
     "link": Stage("a link call raising, anywhere in the tick (core.engine.watchdog)",
                   walked=False),
     "disarmed": Stage("1. not armed by the operator, or the link disarmed (a latched FAILSAFE "
-                      "stays): ends the ladder", look="note_disarmed", holds="not_armed"),
+                      "stays): ends the ladder", look="note_disarmed", holds="not_armed",
+                      needs="not_armed"),
     "latched": Stage("2. a latched FAILSAFE: only its keep-clear action changes "
                      "(core.engine.lost); ends the ladder", holds="failsafe_latched",
                      holds_in=(Mode.FAILSAFE,)),   # (latched is FAILSAFE's own sub-state)
     "watchdog": Stage("3. navigation stale or a link down (core.engine.watchdog)"),
     "evasion": Stage("4. the surge thruster not responding (core.engine.evasion); an evasion "
-                     "under way ends the ladder", look="watch_surge", holds="evading"),
+                     "under way ends the ladder", look="watch_surge", holds="evading",
+                     needs="surge_news"),
     "ident": Stage("5. IDENT going on or ending (core.engine.ident); ends the ladder",
                    holds="in_ident", holds_in=(Mode.IDENT,)),
     "acquire": Stage("6. DISARMED or SEARCHING: a credible wall (core.engine.ladder)"),

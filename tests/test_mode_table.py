@@ -90,12 +90,14 @@ def test_every_name_in_the_table_is_a_registered_guard_action_or_handler():
         assert all(name in a for name in (t.enter, t.then) if name), t
     for st in STAGES.values():
         assert (not st.look or st.look in a) and (not st.holds or st.holds in g), st
+        assert not st.needs or (st.needs in g and st.walked), st
     assert all(not p.on_exit or p.on_exit in a for p in MODE_PROPS.values())
     # and nothing registered that no row, stage or mode names
     named = ({t.guard for t in TRANSITIONS} | {t.needs for t in TRANSITIONS}
              | {t.enter for t in TRANSITIONS}
              | {t.then for t in TRANSITIONS} | {s.look for s in STAGES.values()}
-             | {s.holds for s in STAGES.values()} | {p.on_exit for p in MODE_PROPS.values()})
+             | {s.holds for s in STAGES.values()} | {s.needs for s in STAGES.values()}
+             | {p.on_exit for p in MODE_PROPS.values()})
     assert set(g) | set(a) <= named, (set(g) | set(a)) - named
 
 
@@ -239,31 +241,36 @@ def test_a_stage_skipped_outside_its_holds_in_modes_never_holds_in_them():
 
 @pytest.mark.parametrize("scenario, seconds, need, fired", [
     ("full-ahead", 25.0, "surge_fault", {"surge_not_responding"}),
+    ("full-ahead", 25.0, "surge_news", {"surge_not_responding", "evasion_clear_of_wall",
+                                        "evading"}),
+    ("full-ahead", 25.0, "not_armed", {"not_armed"}),
     ("wall-end", 330.0, "something_ahead", {"wall_end_ahead"})])
-def test_a_rows_guard_skipped_when_its_needs_gives_none_would_give_none(scenario, seconds, need,
-                                                                       fired):
-    """``Transition.needs``: the tick's walk skips the guards of the rows that need ``need``
-    when it gives None, so each must give None then. Judged wherever the walk judges the
-    needs: every row that shares it and leaves the mode, on the tick's own Situation. The
-    surge thruster stuck full ahead from 4.5 m (tests/test_actuator_fault.py: evaded,
-    TOO NEAR) and wall-end's end of the wall (waves and a 0.03 m/s current) at fix fidelity;
-    the needs gives its reason on some ticks and the rows named fire only on those."""
+def test_a_guard_skipped_when_its_needs_gives_none_would_give_none(scenario, seconds, need,
+                                                                  fired):
+    """``Transition.needs`` and ``Stage.needs``: the tick's walk skips the guards of the rows
+    (and the stage's holds) that need ``need`` when it gives None, so each must give None
+    then. Judged wherever the walk judges the needs: every such row that leaves the mode and
+    the holds, on the tick's own Situation. The surge thruster stuck full ahead from 4.5 m
+    (tests/test_actuator_fault.py: evaded in TOO NEAR, then FAILSAFE and the link disarmed
+    once clear) and wall-end's end of the wall (waves and a 0.03 m/s current) at fix
+    fidelity; the needs gives its reason on some ticks and the guards named fire only on
+    those."""
     from core.clock import run_lockstep
     from core.engine import Engine
     from sim.scenario import build, load_scenario, parse_scenario
     from test_actuator_fault import FULL_AHEAD
 
     rows = [t for t in TRANSITIONS if t.needs == need]
-    assert len(rows) >= 3
+    holds = [st.holds for st in STAGES.values() if st.needs == need]
+    rows += [t for t in TRANSITIONS if STAGES[t.stage].needs == need]
+    assert len(rows) + len(holds) >= 2
     seen: list[tuple[float, bool, str, bool]] = []
     real = Engine.guards[need]
 
     def checked(e, s):
         why = real(e, s)
-        for row in rows:
-            if row.leaves(e.mode):
-                seen.append((s.t, why is not None, row.guard,
-                             Engine.guards[row.guard](e, s) is not None))
+        for name in [t.guard for t in rows if t.leaves(e.mode)] + holds:
+            seen.append((s.t, why is not None, name, Engine.guards[name](e, s) is not None))
         return why
 
     class CheckedEngine(Engine):
@@ -277,4 +284,4 @@ def test_a_rows_guard_skipped_when_its_needs_gives_none_would_give_none(scenario
     run_lockstep(eng, link, seconds)
     assert not [x for x in seen if x[3] and not x[1]]   # a guard firing where its needs did not
     assert any(x[1] for x in seen) and not all(x[1] for x in seen)
-    assert {g for _, _, g, fire in seen if fire} >= fired, seen[-5:]
+    assert {g for _, _, g, fire in seen if fire} >= fired, sorted({x[2:] for x in seen})

@@ -72,6 +72,15 @@ def watch_surge(e, s: Situation) -> None:
 
 
 @guard
+def surge_news(e, s: Situation) -> str | None:
+    """The surge monitor's verdict changed this tick, or an evasion is under way: what the
+    evasion stage's rows and its holds need (``Stage.needs``)."""
+    if s.surge_event is not None or e.mode_state.evasion is not None:
+        return "surge monitor's news or an evasion under way"
+    return None
+
+
+@guard
 def surge_fault(e, s: Situation) -> str | None:
     """The surge monitor's fault this tick: what the fault rows' guards need (``needs``)."""
     return "surge monitor's fault" if s.surge_event == "fault" else None

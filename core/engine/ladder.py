@@ -122,9 +122,9 @@ class ModeLadder:
         changes the mode: only a row taken does), built at its first tick in ``mode`` from
         the table, guards and actions flown (kept in ``_walk_of``: a change of them after
         needs it dropped): the stages judged in it (:attr:`core.modes.ModeTable.ladder`'s
-        modes), each as ``(ladder index, look or None, blocks, holds or None)``, its rows
-        judged in ``mode`` in blocks of consecutive rows that share a ``needs`` guard,
-        ``(needs or None, ((row index, row, guard), ...))``."""
+        modes), each as ``(ladder index, look or None, the stage's needs or None, blocks,
+        holds or None)``, its rows judged in ``mode`` in blocks of consecutive rows that
+        share a ``needs`` guard, ``(needs or None, ((row index, row, guard), ...))``."""
         walks = self.__dict__.setdefault("_walk_of", {})
         guards, actions = self.guards, self.actions
 
@@ -143,6 +143,7 @@ class ModeLadder:
                     blocks.append((row.needs, []))
                 blocks[-1][1].append((i, row, named(guards, row.guard)))
             walk.append((k, named(actions, stage.look) if stage.look else None,
+                         named(guards, stage.needs) if stage.needs else None,
                          tuple((named(guards, need) if need else None, tuple(rs))
                                for need, rs in blocks),
                          named(guards, stage.holds) if stage.holds else None))
@@ -164,11 +165,13 @@ class ModeLadder:
             walk = self._walk_of[mode]
         except (AttributeError, KeyError):
             walk = self._walk(mode)
-        for k, look, blocks, holds in walk:
+        for k, look, needs, blocks, holds in walk:
             if look is not None:
                 look(self, s)
-            for needs, rows in blocks:
-                if needs is not None and needs(self, s) is None:
+            if needs is not None and needs(self, s) is None:
+                continue   # (none of its rows' guards nor its holds can give a reason)
+            for row_needs, rows in blocks:
+                if row_needs is not None and row_needs(self, s) is None:
                     continue   # (none of these rows' guards can give a reason)
                 for i, row, g in rows:
                     reason = g(self, s)
