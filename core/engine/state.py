@@ -78,6 +78,8 @@ NOT_STATE: dict[str, dict[str, tuple[str, str]]] = {
         "config": (CONFIG, "EngineConfig: the recording's start configuration"),
         "model": (CONFIG, "the nominal model, EngineConfig.model"),
         "recorder": (CONFIG, "wiring"),
+        "_walk_of": (DERIVED, "the tick's ladder of each mode flown, built from the mode table "
+                              "at its first tick in it (core.engine.ladder)"),
         "scan_planner": (CONFIG, "ScanPlanner: EngineConfig.scan and the look-ahead, no state"),
         "sweep_trace": (EPHEMERAL, "display: the last beams for the console's sweep (telemetry)"),
         "_wall_clock": (CONFIG, "wiring: the wall clock for loop timing"),
@@ -111,9 +113,13 @@ NOT_STATE: dict[str, dict[str, tuple[str, str]]] = {
         "model": (CONFIG, "EngineConfig.model"),
         "config": (CONFIG, "the constructor's"),
         "_m11": (CONFIG, "the model's M_11, read once"),
+        "_k": (CONFIG, "the model's M, Dl, Dq and the config's thresholds as the compiled "
+                       "step takes them"),
         "_head": (DERIVED, "where the window starts in its ring _buf (state() gives the "
                            "window's entries in order; restore() starts them at 0)"),
         "_n": (DERIVED, "the window's entries in its ring _buf (likewise)"),
+        "_st": (DERIVED, "_head, _n and the state() items _sum_f ... faulty_since as one "
+                         "vector for the compiled step (each read and set by its name)"),
     },
     "tuning": {
         "tau_max": (CONFIG, "the model's"),
