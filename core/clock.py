@@ -47,9 +47,15 @@ def run_lockstep(engine: Any, simlink: Any, duration: float,
         raise ValueError(f"duration: {duration!r} must be a non-negative number of seconds")
     period = engine.config.period_s
     n = int(round(duration / period))
+    # (the loop's methods looked up once; _safe_tick written in place: a call less a tick)
+    advance, tick = simlink.advance, engine.tick
     for _ in range(n):
-        simlink.advance(period)
-        _safe_tick(engine, simlink)
+        advance(period)
+        try:
+            tick()
+        except BaseException:
+            make_safe(simlink)   # as _safe_tick: no thrust command left in force
+            raise
         if on_tick is not None:
             on_tick(engine)
     return n

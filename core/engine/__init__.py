@@ -80,6 +80,11 @@ __all__ = ["Engine", "CORNER", "DISARMED", "FAILSAFE", "IDENT", "IDENT_FROM", "L
 #: the devices of the tick record's ``samples`` (its counts of each tick's samples), in order
 SAMPLE_DEVICES = ("dvl", "gyro", "attitude", "depth", "sonar")
 
+_perf_counter = time.perf_counter
+_isfinite = math.isfinite
+#: the zero thrust command's floats (the tick record's ``tau`` when zero thrust is sent)
+_ZERO4 = (0.0, 0.0, 0.0, 0.0)
+
 
 class Engine(ModeLadder, ControlLaws, Perception, LostWall, Evasion, Ident, Watchdog,
              Commands, Telemetry, Scanning):
@@ -122,7 +127,7 @@ class Engine(ModeLadder, ControlLaws, Perception, LostWall, Evasion, Ident, Watc
         #: failsafe, lost-wall, evasion and IDENT sub-states (core.engine.machine.ModeState)
         self.mode_state = ModeState()
         self.alerts: deque[dict] = deque(maxlen=50)
-        self.stats = _Stats()
+        self.stats = _Stats(period_s=cfg.period_s)
         self._last_tick_t: float | None = None
         self.t = float(link.now())
         self.estimate: Estimate | None = None
@@ -209,7 +214,7 @@ class Engine(ModeLadder, ControlLaws, Perception, LostWall, Evasion, Ident, Watc
 
     def tick(self) -> np.ndarray:
         """One control period: poll, fuse, detect, control, send thrust. Returns tau (4,)."""
-        c0 = time.perf_counter()
+        c0 = _perf_counter()
         link, stats = self.link, self.stats
         try:
             t = float(link.now())
@@ -272,10 +277,13 @@ class Engine(ModeLadder, ControlLaws, Perception, LostWall, Evasion, Ident, Watc
         mode = ms.mode
         if (not (ms.operator_armed and link.armed) or mode == DISARMED
                 or (mode == FAILSAFE and ms.failsafe.keep_clear != "hold")):
-            tau = np.zeros(4)  # disarmed (or a zero-thrust failsafe) always means zero thrust
-        elif not all(map(math.isfinite, tau.tolist())):
-            self._alert("alarm", f"non-finite thrust {tau.tolist()} replaced by zero")
-            tau = np.zeros(4)
+            tau, tau_f = np.zeros(4), _ZERO4  # disarmed (or a zero-thrust failsafe): zero thrust
+        else:
+            tau_f = tau.tolist()   # (the floats the tick record takes too)
+            if not (_isfinite(tau_f[0]) and _isfinite(tau_f[1]) and _isfinite(tau_f[2])
+                    and _isfinite(tau_f[3])):
+                self._alert("alarm", f"non-finite thrust {tau_f} replaced by zero")
+                tau, tau_f = np.zeros(4), _ZERO4
         self.tau = tau
         try:
             link.send_tau(tau)
@@ -291,19 +299,22 @@ class Engine(ModeLadder, ControlLaws, Perception, LostWall, Evasion, Ident, Watc
         # had been applied before this tick's control, one period later.
         for fr in frames:
             self._process_frame(fr)
-        self._scan_tick(t, beams)   # a scanning sonar: its beams, sweeps and next sector
+        if self.sonar_beams or not self.frame_id:
+            # a scanning sonar: its beams, sweeps and next sector; not once the sonar is known
+            # to be an imaging one (frames fixed, no beam ever: Scanning._scan_tick)
+            self._scan_tick(t, beams)
         self._saturation_alert(t)
         fo = self.follower
         back = self.tuning.on_tick(t, ms.mode, fo.setpoint, fo.gains, self.errors, tau,
                                    self.saturated, self.fixes_rejected)
         if back is not None:  # a step test's return: a set command, recorded as any other
             self.command(back)
-        comp = time.perf_counter() - c0
+        comp = _perf_counter() - c0
         stats.compute.append(comp)
-        if comp > self.config.period_s:
+        if comp > stats.period_s:
             stats.overruns += 1
         if self.recorder is not None:
-            parts = (self.mode, self._samples_tick, est, tau.tolist(), dict(self.errors))
+            parts = (self.mode, self._samples_tick, est, list(tau_f), dict(self.errors))
             self.recorder.write_tick(t, parts, self.tick_record)  # the recorder builds the record
         link = self.link   # (a command may have changed it)
         if link is not self._report_link:   # optional Link method: looked up once a link

@@ -105,13 +105,12 @@ class Scanning:
     def _scan_tick(self, t: float, beams: list) -> None:
         """After the thrust is out: dead reckoning to ``t``, each beam of this tick, the next sector.
 
-        Nothing once the sonar is known to be an imaging one: its frames (or the simulator's
-        detections) have been fixed (``frame_id``) and no beam ever came (a scanning sonar's
-        first fix is a sweep's, after its beams), so no de-skew will ask the dead reckoning
-        and there is no head to steer. Should beams come after all, the dead reckoning starts
-        over at their first tick (its poses before are those of its first update)."""
-        if not self.sonar_beams and self.frame_id:
-            return   # an imaging sonar's vehicle (no beam, frames fixed): no scan path
+        The tick calls it only until the sonar is known to be an imaging one (``sonar_beams
+        or not frame_id``): once its frames (or the simulator's detections) have been fixed
+        (``frame_id``) and no beam ever came (a scanning sonar's first fix is a sweep's, after
+        its beams), no de-skew will ask the dead reckoning and there is no head to steer.
+        Should beams come after all, the dead reckoning starts over at their first tick (its
+        poses before are those of its first update)."""
         if self.frame_id and self.sonar_beams == len(beams) and beams:
             self.odometry = Odometry()   # the first beams after an imaging sonar's frames
         est = self.estimate

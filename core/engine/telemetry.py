@@ -40,13 +40,25 @@ class Telemetry:
 
     @staticmethod
     def _estimate_dict(est: Estimate | None) -> dict | None:
+        """The estimate JSON-safe (the tick record's and telemetry's ``estimate``): NaN and
+        infinities None. Written out, without a helper per field (this runs for every recorded
+        tick): ``u, v, w, r, phi, theta`` are the DVL's, the gyro's and the attitude's samples,
+        which the estimator's intake takes only finite (``WallEstimator.on_dvl``, ``on_gyro``,
+        ``on_attitude``; 0 without one), so they are not checked again here; the others are
+        NaN without a fix or a depth, and the fix's age and the variances infinite without a
+        fix."""
         if est is None:
             return None
-        # (written out: this runs for every recorded tick)
-        return {"x": _f(est.x), "psi": _f(est.psi), "z": _f(est.z), "ydot": _f(est.ydot),
-                "u": _f(est.u), "v": _f(est.v), "w": _f(est.w), "r": _f(est.r),
-                "phi": _f(est.phi), "theta": _f(est.theta), "fix_age_s": _f(est.fix_age_s),
-                "var_x": _f(est.var_x), "var_psi": _f(est.var_psi), "valid": bool(est.valid)}
+        x, psi, z, ydot = float(est.x), float(est.psi), float(est.z), float(est.ydot)
+        age, var_x, var_psi = float(est.fix_age_s), float(est.var_x), float(est.var_psi)
+        isfinite = _isfinite
+        return {"x": x if isfinite(x) else None, "psi": psi if isfinite(psi) else None,
+                "z": z if isfinite(z) else None, "ydot": ydot if isfinite(ydot) else None,
+                "u": float(est.u), "v": float(est.v), "w": float(est.w), "r": float(est.r),
+                "phi": float(est.phi), "theta": float(est.theta),
+                "fix_age_s": age if isfinite(age) else None,
+                "var_x": var_x if isfinite(var_x) else None,
+                "var_psi": var_psi if isfinite(var_psi) else None, "valid": bool(est.valid)}
 
     @staticmethod
     def _fix_dict(fix: WallFix | None) -> dict | None:
@@ -134,10 +146,12 @@ class _Stats:
     ``wall_period`` is measured on the wall clock (monotonic) between consecutive thrust
     commands, so a stall anywhere in the loop (commands, recording, the scheduler) shows;
     ``period`` is the same interval in link time (on the simulator always the nominal period),
-    ``compute`` the wall time of the tick itself.
+    ``compute`` the wall time of the tick itself; a tick computing longer than ``period_s``
+    (s, the control period) is an overrun.
     """
 
-    def __init__(self, n: int = 500) -> None:
+    def __init__(self, n: int = 500, period_s: float = 0.02) -> None:
+        self.period_s = float(period_s)
         self.period = deque(maxlen=n)
         self.wall_period = deque(maxlen=n)
         self.compute = deque(maxlen=n)
