@@ -389,8 +389,9 @@ class Engine(ModeLadder, ControlLaws, Perception, LostWall, Evasion, Ident, Watc
             self._alert("info", f"fix at {fix.t:.2f} s not applied: {self.fusion.last_refusal}")
         if applied:
             self.fixes_accepted += 1
-            if self.armed:
-                self.mode_state.fix_since_arm = True
+            ms = self.mode_state
+            if not ms.fix_since_arm and self.armed:   # (once set, until the next arming)
+                ms.fix_since_arm = True
         else:
             self.fixes_rejected += 1
         if self.recorder is not None:

@@ -14,6 +14,9 @@ from core.engine.config import (CORNER_ANGLE_DEG, CORNER_END_TOL_M, CORNER_GAP_M
                                 WALL_END_HOLD_INSIDE_M, WALL_END_HYSTERESIS_M)
 from core.engine.telemetry import _f
 
+#: CORNER_ANGLE_DEG in rad: the angles between the walls that make a corner
+_CORNER_ANGLE = tuple(math.radians(a) for a in CORNER_ANGLE_DEG)
+
 
 class Perception:
     """Wall-end and corner perception (a part of :class:`core.engine.Engine`)."""
@@ -39,6 +42,7 @@ class Perception:
         was not one), the last fix read at ``_situation_t`` (:meth:`_end_seen_for`,
         :meth:`_clear_for`; EngineConfig ``wall_end_seen_s``, ``wall_end_clear_s``)."""
         side = self._travel()
+        cfg = self.config
         prev_end = self._end_ahead
         self._end_ahead, self._corner, self._candidate = None, None, None
         t = float(fix.t)
@@ -52,14 +56,13 @@ class Perception:
             self._end_ahead = float(hi)
         elif side < 0 and fix.end_seen[0] and math.isfinite(lo):
             self._end_ahead = float(-lo)
-        clear = not (self._end_ahead is not None
-                     and self._end_ahead <= self.config.wall_end_lookahead_m + WALL_END_HYSTERESIS_M)
-        look = self.config.wall_end_lookahead_m
-        near = self._end_ahead is not None and self._end_ahead <= look
-        agrees = prev_end is not None and near and abs(self._end_ahead - prev_end) <= END_AGREE_M
+        end, look = self._end_ahead, cfg.wall_end_lookahead_m
+        clear = not (end is not None and end <= look + WALL_END_HYSTERESIS_M)
+        near = end is not None and end <= look
+        agrees = prev_end is not None and near and abs(end - prev_end) <= END_AGREE_M
         if not (agrees and self._end_near_since is not None):
             self._end_near_since = t if near else None   # a run of agreeing near ends begins
-        a0, a1 = (math.radians(a) for a in CORNER_ANGLE_DEG)
+        a0, a1 = _CORNER_ANGLE
         reach = hi if side > 0 else -lo
         for ln in fix.others:
             if (ln.inner_corner_side == side and a0 <= abs(ln.angle) <= a1
@@ -67,11 +70,11 @@ class Perception:
                     and ln.corner_gap_m <= CORNER_GAP_M):
                 if self._candidate is None or ln.x < self._candidate.x:
                     self._candidate = ln        # a wall across the way
-                if self._corner is None and ln.x >= self.config.min_standoff_m:
+                if self._corner is None and ln.x >= cfg.min_standoff_m:
                     self._corner = ln           # ... that can be turned
         # a wall across the way near its hold point keeps WALL END as a near end does: one
         # frame that misses the second line does not end the hold
-        held_at = max(self.follower.setpoint.x_d, self.config.wall_end_lookahead_m)
+        held_at = max(self.follower.setpoint.x_d, look)
         if self._candidate is not None and self._candidate.x <= held_at + WALL_END_HYSTERESIS_M:
             clear = False
         self._note_clear(t, clear)
