@@ -127,3 +127,24 @@ def test_non_finite_thrust_is_alarmed_and_zero_thrust_sent():
         assert all(r["tau"] != [0.0] * 4 for t, r in zip(rec.tick_t, rec.ticks) if 1.0 <= t < 4.0)
         alarms = [a for a in rec.alerts if a.startswith("non-finite thrust")]
         assert len(alarms) == len(bad_ticks) and alarms[0].endswith(f"{bad}] replaced by zero")
+
+
+def test_estimator_inconsistency_alerted_once_and_again_only_after_it_recovered():
+    """The consistency watch of each judged fix (``Engine._watch_consistency``): an alert when
+    the window of 10 fixes is full and its mean NIS is over 6, not again while it stays over,
+    again once it came back under and went over anew; a NaN NIS (no prediction) is skipped."""
+    from types import SimpleNamespace
+    link, eng, _ = armed_in_a_current(Engine, "consistency")
+    eng.recorder = Keep()
+
+    def fixes(*nis):
+        for v in nis:
+            eng._watch_consistency(SimpleNamespace(nis=v))
+        return [a for a in eng.recorder.alerts if a.startswith("estimator inconsistent")]
+    assert fixes(*[20.0] * 9, math.nan) == []               # the window not full yet
+    assert fixes(20.0) == ["estimator inconsistent: mean NIS 20.0 over 10 fixes > 6"]
+    assert len(fixes(*[20.0] * 5)) == 1                     # still over: said once
+    assert len(fixes(*[0.0] * 8)) == 1                      # mean 4 (2 x 20, 8 x 0): under
+    assert len(fixes(30.0, 30.0)) == 1                      # 5, then 6 (8 x 0, 2 x 30): not over
+    assert fixes(30.0) == ["estimator inconsistent: mean NIS 20.0 over 10 fixes > 6",
+                           "estimator inconsistent: mean NIS 9.0 over 10 fixes > 6"]

@@ -76,13 +76,14 @@ class Watchdog:
     def _watch_consistency(self, fix: WallFix) -> None:
         """The consistency monitor takes every fix judged on its innovation; an alert when
         its mean NIS first exceeds the limit, and again after it recovered."""
-        self.consistency.add(fix.nis)
-        if self.consistency.alert and not self._consistency_alerted:
+        c = self.consistency
+        c.add(fix.nis)
+        alert = c.alert   # (read once: its mean is numpy's of the window)
+        if alert and not self._consistency_alerted:
             self._consistency_alerted = True
-            c = self.consistency
             self._alert("warning", f"estimator inconsistent: mean NIS {c.mean:.1f} over "
                                    f"{len(c._nis)} fixes > {c.limit:g}")
-        elif not self.consistency.alert:
+        elif not alert:
             self._consistency_alerted = False
 
     def _saturation_alert(self, t: float) -> None:
