@@ -656,8 +656,12 @@ class ConsistencyMonitor:
 
     @property
     def mean(self) -> float:
-        """Mean NIS over the window, NaN while empty."""
-        return float(np.mean(self._nis)) if self._nis else math.nan
+        """Mean NIS over the window, NaN while empty: ``np.mean``'s sum (numpy's pairwise
+        ``add.reduce``) over the count, on an array made at once from the window (``np.mean``
+        of the deque itself costs ~8x that, the deque converted item by item)."""
+        nis = self._nis
+        n = len(nis)
+        return float(np.add.reduce(np.fromiter(nis, float, n))) / n if n else math.nan
 
     @property
     def alert(self) -> bool:

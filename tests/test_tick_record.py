@@ -148,3 +148,17 @@ def test_estimator_inconsistency_alerted_once_and_again_only_after_it_recovered(
     assert len(fixes(30.0, 30.0)) == 1                      # 5, then 6 (8 x 0, 2 x 30): not over
     assert fixes(30.0) == ["estimator inconsistent: mean NIS 20.0 over 10 fixes > 6",
                            "estimator inconsistent: mean NIS 9.0 over 10 fixes > 6"]
+
+
+def test_consistency_mean_equals_numpys_mean_of_the_window_to_the_bit():
+    """The monitor's mean NIS (what the alert compares and says) equals ``np.mean`` of its
+    window, every bit, for windows filling and rolling (20 000 fixes, NIS over six decades)."""
+    from core.fusion import ConsistencyMonitor
+    rng = np.random.default_rng(25)
+    for window in (1, 7, 10, 16):
+        mon = ConsistencyMonitor(window=window)
+        assert math.isnan(mon.mean)
+        for v in 10.0 ** rng.uniform(-3, 3, 5000):
+            mon.add(float(v))
+            want = float(np.mean(np.array(list(mon._nis))))
+            assert mon.mean == want and type(mon.mean) is float
