@@ -185,9 +185,10 @@ _isfinite = math.isfinite
 
 
 def _finite(v: Any) -> float:
+    """``v`` as a float, 0 when it is not a finite number."""
     try:
         v = float(v)
     except (TypeError, ValueError):
         return 0.0
-    return v if math.isfinite(v) else 0.0
+    return v if _isfinite(v) else 0.0
 
