@@ -12,7 +12,8 @@ beyond the call is calibrated on a no-op and taken off the caller):
 * dynamics: the RK4 ticks (``sim.dynamics.rk4_ticks_nb``, numba: the physics ticks of one
   ``Simulator.step`` and the hull's reach test; an older tree: ``VehicleModel.step``) and
   the hull contact check;
-* sensors: ``SensorSuite.sample_ms`` (DVL, gyro, attitude, depth);
+* sensors: ``SensorSuite.sample_ticks`` (DVL, gyro, attitude, depth: a step's ticks in one
+  call; an older tree: ``sample_ms`` or ``sample`` a physics tick);
 * images: ``SonarRenderer.render`` (speckle, geometry, quantisation) and the frame's truth;
   at ``--fidelity fix`` the fix-level sonar's ``FixLevelSonar.render`` in its place (its beam
   geometry and draws, printed as "fix sonar");
@@ -121,8 +122,9 @@ def one(sc, seed: int, duration: float, overhead: float, fidelity: str = "image"
     else:
         patch(dynamics.VehicleModel, "step", "dynamics")
     patch(sim_mod, "hull_contact", "dynamics")
-    # the simulator's per-tick call (sample_ms; an older tree: sample)
-    patch(SensorSuite, "sample_ms" if hasattr(SensorSuite, "sample_ms") else "sample", "sensors")
+    # the simulator's call (sample_ticks, once a step; an older tree: sample_ms or sample)
+    patch(SensorSuite, next(f for f in ("sample_ticks", "sample_ms", "sample")
+                            if hasattr(SensorSuite, f)), "sensors")
     patch(SonarRenderer, "render", "images")
     if FixLevelSonar is not None:
         patch(FixLevelSonar, "render", "images")
@@ -188,6 +190,13 @@ def per_call(sc, seed: int, repeats: int = 3, n: int = 20_000) -> list[tuple[str
         "sonar_xy": lambda: sonar_xy(eta),
         "world.clearance(sonar_xy(eta))": lambda: w.clearance(sonar_xy(eta)),
     }
+    if hasattr(suite, "sample_ticks"):   # the simulator's own call: a step's two ticks
+        rows, dt_ms = np.array([x, x]), sim.dt_ms
+
+        def sensors_step():
+            t_ms[0] += 2 * dt_ms
+            suite.sample_ticks(t_ms[0] // dt_ms - 1, dt_ms, rows, w)
+        tests["SensorSuite.sample_ticks (a 20 ms step)"] = sensors_step
     model = sim._model
     buf, k0 = model._buf.copy(), model.k
     tests["RK4 step (the scenario's waves)"] = lambda: dynamics.rk4_advance_nb(buf, model.Wv, k0, 1)

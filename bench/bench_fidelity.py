@@ -43,7 +43,8 @@ from sim.sonar.fixlevel import FixLevelSonar  # noqa: E402
 from sim.world import Wall, World  # noqa: E402
 
 #: (label, function key in the profile) for the breakdown, key = (file suffix, function name
-#: or names: the simulator calls the sensors' ``sample_ms``, an older tree ``sample``)
+#: or names: the simulator calls the sensors' ``sample_ticks`` once a step, older trees
+#: ``sample_ms`` or ``sample`` once a physics tick)
 PARTS = (("engine tick", ("core/engine/__init__.py", "tick")),
          ("  control law", ("core/engine/laws.py", "_control")),
          ("  mode ladder", ("core/engine/ladder.py", "_update_mode")),
@@ -53,7 +54,7 @@ PARTS = (("engine tick", ("core/engine/__init__.py", "tick")),
          ("  judge / detect", ("core/engine/__init__.py", "_process_frame")),
          ("simulator advance", ("sim/link.py", "advance")),
          ("  dynamics (RK4)", ("sim/dynamics.py", "step")),
-         ("  sensors", ("sim/sensors.py", ("sample", "sample_ms"))),
+         ("  sensors", ("sim/sensors.py", ("sample", "sample_ms", "sample_ticks"))),
          ("  sonar (fix-level)", ("sim/sonar/fixlevel.py", "render")),
          ("  sonar (renderer)", ("sim/sonar/renderer.py", "render")),
          ("run bookkeeping (on_tick)", ("sim/experiments/run.py", "on_tick")))

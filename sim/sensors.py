@@ -44,9 +44,12 @@ from typing import Any
 
 import numpy as np
 
-from core.fossen import J1, wrap
+from numba import njit
+
+from core.fossen import J1_rows_nb, wrap
 from core.messages import AttitudeSample, DepthSample, DvlSample, GyroSample, Sample, slot_maker
 from core.validate import ParameterError, bounded, flag, number, vector
+from sim.dynamics import wrap_nb
 from sim.world import World
 
 #: the samples' makers: ``GyroSample(t, r, valid)`` etc., every field positional, in about half
@@ -192,55 +195,214 @@ class SensorConfig:
         return cls(**d)
 
 
-class _Noise:
-    """Per-sample noise of one sensor, drawn in fixed blocks of ``_BLOCK`` samples.
+#: rows of noise drawn at once from a sensor's generator
+_BLOCK = 256
+#: the sensors in their fixed order: their child streams, their place among a tick's samples
+SENSORS = ("dvl", "gyro", "attitude", "depth")
+#: each sensor's noise row: standard normals, then U(0, 1) (DVL: u, v, w, altitude; dropout)
+_NOISE = ((4, 1), (2, 0), (3, 0), (1, 0))
 
-    Each block is ``standard_normal((_BLOCK, n_normal))`` then ``random((_BLOCK, n_uniform))``
-    from the sensor's own generator, so every sample consumes a fixed share of its stream.
+# The layout of the suite's float state and parameters ``st`` (:func:`sensor_ticks_nb`):
+# the DVL's altitude window, dropout, noise, mount (and whether at CO); the gyro's noise, its
+# bias walk per sample, Earth rate (whether any, north and down parts), its bias and the
+# previous sample's true rate (whether any); the attitude's noise; the depth's noise and
+# mount (whether at CO); the world's floor depth and whether the depth's rows are left for
+# the waves' dynamic head; the previous tick (whether any, its time ms, its 12 state floats)
+(_DVL_MIN, _DVL_MAX, _DVL_DROP, _DVL_SD, _DVL_ALT_SD, _DVL_MX, _DVL_MY, _DVL_MZ, _DVL_CO,
+ _GYRO_SD, _GYRO_WALK, _GYRO_EARTH, _GYRO_EN, _GYRO_EZ, _GYRO_BIAS, _GYRO_LAST_R, _GYRO_HAS_LAST,
+ _ATT_RP, _ATT_YAW, _DEPTH_SD, _DEPTH_MX, _DEPTH_MY, _DEPTH_MZ, _DEPTH_CO,
+ _FLOOR, _HEAD, _HAS_PREV, _PREV_MS, _PREV_X) = range(29)
+_ST_SIZE = _PREV_X + 12
+#: the columns of a sample's row in :func:`sensor_ticks_nb`'s output: the sensor (its place in
+#: :data:`SENSORS`), its time s, then its fields (DVL: u, v, w, altitude, valid; gyro: r;
+#: attitude: phi, theta, psi; depth: z, and without its noise (the wave head to add): the
+#: noise, x, y); the last column the tick's index in the call
+_ROW = 8
+#: the columns of the sensors' schedule ``sched`` (int): period ms (0: off), next firing time
+#: ms (-1: not yet called), and where its noise rows left are in the flat ``noise``: the next
+#: row's start, the end, the row's width
+_PERIOD, _NEXT, _POS, _END, _WIDTH = range(5)
+
+
+@njit(cache=True)
+def mount_depth_nb(eta: np.ndarray, mx: float, my: float, mz: float) -> float:
+    """Depth of a point mounted at (mx, my, mz) m in the body frame from CO: z + (J1 r_m)_z
+    (eq. 2's third row), m; ``eta`` the pose (6,). The row's dot product in index order, as
+    numpy's ``J1[2] @ r_m`` sums it."""
+    R = J1_rows_nb(eta[3], eta[4], eta[5])
+    return eta[2] + (R[2][0] * mx + R[2][1] * my + R[2][2] * mz)
+
+
+@njit(cache=True)
+def dvl_reading_nb(x: np.ndarray, floor_depth: float, st: np.ndarray, noise: np.ndarray,
+                   out: np.ndarray) -> None:
+    """Bottom-track velocity of the DVL's mounting point r_m, v_m = v + omega x r_m (body
+    frame), and the altitude floor - z_m, each with its white noise; bottom lock lost outside
+    the altitude window or on a dropout draw (then u, v, w and the altitude are NaN).
+
+    ``x`` the true state (12,): eta then nu; ``noise`` the sample's row (5,): four standard
+    normals (u, v, w, altitude), one U(0, 1) (the dropout); writes ``out[2:7]`` = u, v, w m/s,
+    altitude m, valid (1.0 or 0.0)."""
+    mx, my, mz = st[_DVL_MX], st[_DVL_MY], st[_DVL_MZ]
+    z_m = x[2] if st[_DVL_CO] != 0.0 else mount_depth_nb(x, mx, my, mz)
+    altitude = floor_depth - z_m
+    if not (st[_DVL_MIN] <= altitude <= st[_DVL_MAX] and noise[4] >= st[_DVL_DROP]):
+        out[2] = out[3] = out[4] = out[5] = np.nan
+        out[6] = 0.0
+        return
+    p, q, r = x[9], x[10], x[11]
+    sd = st[_DVL_SD]
+    out[2] = x[6] + (q * mz - r * my) + sd * noise[0]   # omega x r_m
+    out[3] = x[7] + (r * mx - p * mz) + sd * noise[1]
+    out[4] = x[8] + (p * my - q * mx) + sd * noise[2]
+    out[5] = altitude + st[_DVL_ALT_SD] * noise[3]
+    out[6] = 1.0
+
+
+@njit(cache=True)
+def gyro_reading_nb(x: np.ndarray, st: np.ndarray, noise: np.ndarray) -> float:
+    """Yaw rate + bias (random walk) + Earth rate about body z + white noise, rad/s.
+
+    The DSP-3000 in R mode outputs the rate averaged since its previous output: the true
+    part is the trapezoid (r(t - T) + r(t)) / 2 (r(t) for the first sample). Earth's rate in
+    NED is Omega (cos lat, 0, -sin lat); the gyro sees its body-z part. ``x`` the true state
+    (12,); ``noise`` the sample's row (2,): the white noise, the bias walk's step. Updates the
+    bias and the previous rate in ``st``."""
+    bias = st[_GYRO_BIAS] + st[_GYRO_WALK] * noise[1]
+    st[_GYRO_BIAS] = bias
+    earth = 0.0
+    if st[_GYRO_EARTH] != 0.0:
+        R = J1_rows_nb(x[3], x[4], x[5])
+        earth = st[_GYRO_EN] * R[0][2] - st[_GYRO_EZ] * R[2][2]
+    r = x[11]
+    r_true = r if st[_GYRO_HAS_LAST] == 0.0 else 0.5 * (st[_GYRO_LAST_R] + r)
+    st[_GYRO_LAST_R] = r
+    st[_GYRO_HAS_LAST] = 1.0
+    return r_true + bias + earth + st[_GYRO_SD] * noise[0]
+
+
+@njit(cache=True)
+def attitude_reading_nb(x: np.ndarray, st: np.ndarray, noise: np.ndarray, out: np.ndarray) -> None:
+    """The AHRS's roll, pitch and yaw (wrapped), each with its white noise, rad: writes
+    ``out[2:5]``; ``noise`` the sample's row (3,)."""
+    out[2] = x[3] + st[_ATT_RP] * noise[0]
+    out[3] = x[4] + st[_ATT_RP] * noise[1]
+    out[4] = wrap_nb(x[5] + st[_ATT_YAW] * noise[2])
+
+
+@njit(cache=True)
+def depth_reading_nb(z: float, sigma: float, w: float) -> float:
+    """The pressure port's depth reading: its true depth ``z`` (with the waves' dynamic head
+    where modelled) plus the white noise ``sigma w``, m."""
+    return z + sigma * w
+
+
+@njit(cache=True)
+def _short_of(sched: np.ndarray, now: int, room: int) -> int:
+    """Before the samples due at ``now`` ms: the first sensor with fewer noise rows left than
+    its samples due, else 4 if all of them are more than the ``room`` rows left for them,
+    else -1."""
+    due = 0
+    for j in range(4):
+        p = sched[j, _PERIOD]
+        if p == 0:
+            continue
+        nxt = sched[j, _NEXT] if sched[j, _NEXT] >= 0 else -(-now // p) * p
+        if nxt <= now:
+            k = (now - nxt) // p + 1
+            if sched[j, _POS] + k * sched[j, _WIDTH] > sched[j, _END]:
+                return j
+            due += k
+    return 4 if due > room else -1
+
+
+@njit(cache=True)
+def sensor_ticks_nb(rows, k0, dt_ms, st, sched, noise, out, i0, m0):
+    """Every sensor's samples after each physics tick ``k0 + i`` (time ``(k0 + i) dt_ms`` ms)
+    whose true state (12 floats: eta, nu) is ``rows[i]``, from tick ``i0`` on, in one call
+    (:meth:`SensorSuite.sample_ticks`).
+
+    Each sensor fires at the integer-ms multiples of its period (``sched``'s columns); a
+    firing time between the previous tick and this one takes the state interpolated
+    linearly between them (angles wrapped), the tick's samples then sorted by time (the
+    fixed order :data:`SENSORS` at equal times). A sample takes its sensor's next noise row
+    from the flat ``noise``. Sample m's row is ``out[m]`` (the columns of :data:`_ROW`), from
+    row ``m0`` on.
+
+    Returns
+    -------
+    (int, int, int)
+        The ticks done, the rows written, and why it stopped before the last tick: the
+        sensor with too few noise rows left for the next tick's samples (0-3), ``out`` too
+        few rows (4), the next tick before the previous call's last (5), or -1 (all done).
     """
-
-    _BLOCK = 256
-    __slots__ = ("rng", "n_normal", "n_uniform", "_rows", "_i")
-
-    def __init__(self, rng: np.random.Generator, n_normal: int, n_uniform: int = 0) -> None:
-        self.rng, self.n_normal, self.n_uniform = rng, n_normal, n_uniform
-        self._rows: list[list[float]] = []
-        self._i = 0
-
-    def next(self) -> list[float]:
-        """Noise for one sample: n_normal standard normals then n_uniform U(0, 1)."""
-        if self._i >= len(self._rows):
-            block = self.rng.standard_normal((self._BLOCK, self.n_normal))
-            if self.n_uniform:
-                block = np.hstack([block, self.rng.random((self._BLOCK, self.n_uniform))])
-            self._rows = block.tolist()
-            self._i = 0
-        row = self._rows[self._i]
-        self._i += 1
-        return row
-
-
-class _Schedule:
-    """Integer-millisecond firing times k * period_ms of one sensor."""
-
-    __slots__ = ("period_ms", "next_ms")
-
-    def __init__(self, rate_hz: float) -> None:
-        self.period_ms = int(round(1000.0 / rate_hz)) if rate_hz > 0 else 0
-        self.next_ms: int | None = None
-
-    def due(self, now_ms: int) -> list[int]:
-        """Firing times after the previous call up to now_ms (first call: now_ms if on the grid)."""
-        if self.period_ms == 0:
-            return []
-        p = self.period_ms
-        if self.next_ms is None:
-            self.next_ms = -(-now_ms // p) * p
-        out = []
-        while self.next_ms <= now_ms:
-            out.append(self.next_ms)
-            self.next_ms += p
-        return out
+    m = m0
+    xs = np.empty(12)
+    for i in range(i0, rows.shape[0]):
+        now = (k0 + i) * dt_ms
+        if st[_HAS_PREV] != 0.0 and now < st[_PREV_MS]:
+            return i, m, 5
+        short = _short_of(sched, now, out.shape[0] - m)
+        if short >= 0:
+            return i, m, short
+        x_now = rows[i]
+        start = m
+        sub = False
+        for j in range(4):
+            p = sched[j, _PERIOD]
+            if p == 0:
+                continue
+            if sched[j, _NEXT] < 0:             # the first call: from now, on the grid
+                sched[j, _NEXT] = -(-now // p) * p
+            while sched[j, _NEXT] <= now:
+                k_ms = sched[j, _NEXT]
+                sched[j, _NEXT] = k_ms + p
+                x = x_now
+                if k_ms < now:
+                    sub = True
+                    if st[_HAS_PREV] != 0.0 and now != st[_PREV_MS]:   # between the ticks
+                        a = (k_ms - st[_PREV_MS]) / (now - st[_PREV_MS])
+                        for c in range(12):
+                            pv = st[_PREV_X + c]
+                            if 3 <= c < 6:
+                                xs[c] = wrap_nb(pv + a * wrap_nb(x_now[c] - pv))
+                            else:
+                                xs[c] = pv + a * (x_now[c] - pv)
+                        x = xs
+                pos = sched[j, _POS]
+                w = noise[pos:pos + sched[j, _WIDTH]]
+                sched[j, _POS] = pos + sched[j, _WIDTH]
+                o = out[m]
+                o[0] = j
+                o[1] = k_ms / 1000.0
+                o[7] = i
+                if j == 0:
+                    dvl_reading_nb(x, st[_FLOOR], st, w, o)
+                elif j == 1:
+                    o[2] = gyro_reading_nb(x, st, w)
+                elif j == 2:
+                    attitude_reading_nb(x, st, w, o)
+                else:
+                    z = x[2] if st[_DEPTH_CO] != 0.0 else mount_depth_nb(
+                        x, st[_DEPTH_MX], st[_DEPTH_MY], st[_DEPTH_MZ])
+                    if st[_HEAD] != 0.0:
+                        o[2], o[3], o[4], o[5] = z, w[0], x[0], x[1]
+                    else:
+                        o[2] = depth_reading_nb(z, st[_DEPTH_SD], w[0])
+                m += 1
+        if sub:                                 # by time, then the fixed order
+            for a_ in range(start + 1, m):
+                b = a_
+                while b > start and (out[b, 1] < out[b - 1, 1] or (
+                        out[b, 1] == out[b - 1, 1] and out[b, 0] < out[b - 1, 0])):
+                    for c in range(_ROW):
+                        out[b, c], out[b - 1, c] = out[b - 1, c], out[b, c]
+                    b -= 1
+        st[_HAS_PREV] = 1.0
+        st[_PREV_MS] = now
+        for c in range(12):
+            st[_PREV_X + c] = x_now[c]
+    return rows.shape[0], m, -1
 
 
 class SensorSuite:
@@ -260,38 +422,46 @@ class SensorSuite:
         self.config = cfg = config if config is not None else SensorConfig()
         if not isinstance(cfg, SensorConfig):
             raise ValueError(f"SensorSuite.config: expected SensorConfig, got {type(cfg).__name__}")
-        rng_dvl, rng_gyro, rng_att, rng_depth = rng.spawn(4)
-        self.gyro_bias = cfg.gyro_bias + cfg.gyro_bias_sd * float(rng_gyro.standard_normal())
-        self._noise = {"dvl": _Noise(rng_dvl, 4, 1), "gyro": _Noise(rng_gyro, 2),
-                       "attitude": _Noise(rng_att, 3), "depth": _Noise(rng_depth, 1)}
-        self._sched = {
-            "dvl": _Schedule(cfg.dvl_rate_hz),
-            "gyro": _Schedule(cfg.gyro_rate_hz),
-            "attitude": _Schedule(cfg.attitude_rate_hz),
-            "depth": _Schedule(cfg.depth_rate_hz),
-        }
-        self._make = {"dvl": self._dvl, "gyro": self._gyro, "attitude": self._attitude,
-                      "depth": self._depth}
-        #: (order, schedule, sample maker) of the sensors that are on, in the fixed order
-        self._due = tuple((order, sched, self._make[name])
-                          for order, (name, sched) in enumerate(self._sched.items())
-                          if sched.period_ms)
-        self._noise_dvl, self._noise_gyro = self._noise["dvl"], self._noise["gyro"]
-        self._noise_att, self._noise_depth = self._noise["attitude"], self._noise["depth"]
-        self._earth_z = EARTH_RATE * math.sin(math.radians(cfg.latitude_deg))
-        self._earth_n = EARTH_RATE * math.cos(math.radians(cfg.latitude_deg)) if cfg.latitude_deg else 0.0
-        self._gyro_walk = cfg.gyro_bias_walk * math.sqrt(self._sched["gyro"].period_ms / 1000.0)
-        self._dvl_mount = cfg.dvl_mount
-        self._depth_mount = cfg.depth_mount
+        rngs = rng.spawn(4)
+        bias = cfg.gyro_bias + cfg.gyro_bias_sd * float(rngs[1].standard_normal())
+        self._rngs = rngs
+        periods = [int(round(1000.0 / r)) if r > 0 else 0 for r in
+                   (cfg.dvl_rate_hz, cfg.gyro_rate_hz, cfg.attitude_rate_hz, cfg.depth_rate_hz)]
+        #: per sensor (the columns of :data:`_PERIOD` ...): none of its noise drawn yet
+        self._sched = np.array([[p, -1, 0, 0, a + b] for p, (a, b) in zip(periods, _NOISE)],
+                               dtype=np.int64)
+        #: the sensors' noise rows drawn and not yet used, one after the other (:meth:`_draw`)
+        self._noise = np.empty(0)
+        earth_z = EARTH_RATE * math.sin(math.radians(cfg.latitude_deg))
+        earth_n = EARTH_RATE * math.cos(math.radians(cfg.latitude_deg)) if cfg.latitude_deg else 0.0
+        st = np.zeros(_ST_SIZE)
+        st[_DVL_MIN], st[_DVL_MAX], st[_DVL_DROP] = (cfg.dvl_min_altitude, cfg.dvl_max_altitude,
+                                                     cfg.dvl_dropout)
+        st[_DVL_SD], st[_DVL_ALT_SD] = cfg.dvl_sigma, cfg.dvl_altitude_sigma
+        st[_DVL_MX:_DVL_MZ + 1] = cfg.dvl_mount
         # a mount at CO (the default) is at CO's depth whatever the attitude, and at latitude 0
         # the gyro sees no Earth rate: J1 is only evaluated where it changes the reading
-        self._dvl_at_co = not any(cfg.dvl_mount)
-        self._depth_at_co = not any(cfg.depth_mount)
-        self._earth = bool(self._earth_z or self._earth_n)
-        self._gyro_last_r: float | None = None
+        st[_DVL_CO] = not any(cfg.dvl_mount)
+        st[_GYRO_SD] = cfg.gyro_sigma
+        st[_GYRO_WALK] = cfg.gyro_bias_walk * math.sqrt(periods[1] / 1000.0)
+        st[_GYRO_EARTH] = bool(earth_z or earth_n)
+        st[_GYRO_EN], st[_GYRO_EZ], st[_GYRO_BIAS] = earth_n, earth_z, bias
+        st[_ATT_RP], st[_ATT_YAW] = cfg.attitude_sigma_rp, cfg.attitude_sigma_yaw
+        st[_DEPTH_SD] = cfg.depth_sigma
+        st[_DEPTH_MX:_DEPTH_MZ + 1] = cfg.depth_mount
+        st[_DEPTH_CO] = not any(cfg.depth_mount)
+        self._st = st
+        #: the rows :func:`sensor_ticks_nb` writes (grown as needed) and its ticks' ends
+        self._out = np.empty((16, _ROW))
+        self._m = 0                                 # the rows of the last call
+        self._world: World | None = None           # the world whose floor and waves st holds
         self._waves_key: Any = None
         self._waves: Any = None
-        self._prev: tuple[int, list[float], list[float]] | None = None
+
+    @property
+    def gyro_bias(self) -> float:
+        """The gyro's bias now, rad/s: the turn-on bias plus its random walk so far."""
+        return float(self._st[_GYRO_BIAS])
 
     # ------------------------------------------------------------------ public
     def sample(self, t: float, eta: np.ndarray, nu: np.ndarray, world: World) -> list[Sample]:
@@ -322,9 +492,7 @@ class SensorSuite:
 
     def sample_ms(self, now_ms: int, eta: list[float], nu: list[float], world: World
                   ) -> list[Sample]:
-        """:meth:`sample` at ``now_ms`` (int, ms) on a state already checked: the simulator's
-        own call every physics tick (:meth:`sim.simulator.Simulator.step`; its RK4 refuses a
-        non-finite state).
+        """:meth:`sample` at ``now_ms`` (int, ms) on a state already checked (finite).
 
         Parameters
         ----------
@@ -338,32 +506,91 @@ class SensorSuite:
         -------
         list of samples, as :meth:`sample`.
         """
-        prev = self._prev
-        if prev is not None and now_ms < prev[0]:
-            raise ValueError(f"SensorSuite.sample: t={now_ms / 1000.0} s is before the previous "
-                             f"call ({prev[0] / 1000} s)")
-        out: list[tuple[int, int, Sample]] = []
-        sub = False                           # a sample between the previous call and now
-        for order, sched, make in self._due:
-            nxt = sched.next_ms
-            if nxt is not None and nxt > now_ms:
-                continue                      # not due (most sensors, most ticks)
-            if nxt == now_ms:                 # due now, once (sched.due's one firing time)
-                sched.next_ms = nxt + sched.period_ms
-                out.append((now_ms, order, make(now_ms / 1000.0, eta, nu, world)))
-                continue
-            for k_ms in sched.due(now_ms):
-                sub = sub or k_ms < now_ms
-                e, n = self._state_at(k_ms, now_ms, eta, nu)
-                out.append((k_ms, order, make(k_ms / 1000.0, e, n, world)))
-        self._prev = (now_ms, eta, nu)
-        if len(out) == 1:
-            return [out[0][2]]
-        if sub:                               # at equal times they are in the fixed order already
-            out.sort(key=lambda x: (x[0], x[1]))
-        return [s for _, _, s in out]
+        return self.sample_ticks(now_ms, 1, np.array([eta + nu], dtype=float), world)
+
+    def sample_ticks(self, k0: int, dt_ms: int, rows: np.ndarray, world: World) -> list[Sample]:
+        """The samples after each of the physics ticks ``k0``, ``k0 + 1``, ... at ``k dt_ms``
+        ms, whose true states are ``rows`` ((n, 12) float64, C-ordered: eta, nu; finite, as the
+        simulator's RK4 leaves them), made in one compiled call (:func:`sensor_ticks_nb`): the
+        simulator's own call, once a :meth:`sim.simulator.Simulator.step`. In tick order, each
+        tick's as :meth:`sample` orders them; :meth:`tick_ends` says where each tick's end.
+        The same draws in the same order as one call a tick.
+
+        Raises
+        ------
+        ValueError
+            If the first tick is before the previous call's last.
+        """
+        if world is not self._world:            # (a World is frozen)
+            self._world = world
+            self._st[_FLOOR] = float(world.floor_depth)
+            self._st[_HEAD] = self.config.depth_wave_pressure and world.waves is not None
+        out = self._out
+        i, m, short = sensor_ticks_nb(rows, k0, dt_ms, self._st, self._sched, self._noise, out, 0, 0)
+        while short >= 0:                       # a sensor's next noise rows, or more room
+            if short == 5:
+                raise ValueError(f"SensorSuite.sample: t={(k0 + i) * dt_ms / 1000.0} s is before "
+                                 f"the previous call ({self._st[_PREV_MS] / 1000} s)")
+            if short == 4:
+                out = self._out = np.concatenate([out, np.empty((max(16, 2 * len(out)), _ROW))])
+            else:
+                self._draw(short)
+            i, m, short = sensor_ticks_nb(rows, k0, dt_ms, self._st, self._sched, self._noise,
+                                          out, i, m)
+        self._m = m
+        samples = []
+        append = samples.append
+        for r in out[:m].tolist():              # the sample objects of the rows
+            j = r[0]
+            if j == 1.0:
+                append(_gyro_sample(r[1], r[2], True))      # valid
+            elif j == 2.0:
+                append(_attitude_sample(r[1], r[2], r[3], r[4]))
+            elif j == 3.0:
+                append(_depth_sample(r[1], r[2]) if not self._st[_HEAD] else self._depth_with_head(r))
+            elif r[6]:
+                append(_dvl_sample(r[1], r[2], r[3], r[4], True, r[5]))
+            else:
+                nan = math.nan
+                append(_dvl_sample(r[1], nan, nan, nan, False, nan))     # no bottom lock
+        return samples
+
+    def tick_ends(self, n: int) -> list[int]:
+        """After :meth:`sample_ticks` of ``n`` ticks: the index after each tick's last sample."""
+        ticks = self._out[:self._m, 7].tolist()
+        ends, j = [], 0
+        for i in range(n):
+            while j < len(ticks) and ticks[j] == i:
+                j += 1
+            ends.append(j)
+        return ends
 
     # ------------------------------------------------------------------ internals
+    def _draw(self, j: int) -> None:
+        """Sensor ``j``'s next block of noise rows after those it has left: ``standard_normal
+        ((_BLOCK, normals))`` then ``random((_BLOCK, uniforms))`` from its own generator, so
+        every sample takes a fixed share of its stream; the four sensors' rows left laid out
+        again one after the other."""
+        normals, uniforms = _NOISE[j]
+        rng = self._rngs[j]
+        block = rng.standard_normal((_BLOCK, normals))
+        if uniforms:
+            block = np.hstack([block, rng.random((_BLOCK, uniforms))])
+        sched, noise = self._sched, self._noise
+        parts, pos = [], 0
+        for i, (start, end) in enumerate(sched[:, _POS:_END + 1].tolist()):
+            part = [noise[start:end]] + ([block.ravel()] if i == j else [])
+            size = sum(len(x) for x in part)
+            sched[i, _POS], sched[i, _END] = pos, pos + size
+            parts += part
+            pos += size
+        self._noise = np.concatenate(parts)
+
+    def _depth_with_head(self, r: list[float]) -> DepthSample:
+        """A depth row left without its noise: the waves' dynamic head added, then the noise."""
+        z = r[2] + self._wave_pressure_head(r[1], r[4], r[5], r[2], self._world)
+        return _depth_sample(r[1], depth_reading_nb(z, self.config.depth_sigma, r[3]))
+
     @staticmethod
     def _vector(name: str, a: np.ndarray) -> list[float]:
         arr = np.asarray(a, dtype=float)
@@ -374,77 +601,9 @@ class SensorSuite:
             raise ValueError(f"SensorSuite.sample: {name} has non-finite values {v}")
         return v
 
-    def _state_at(self, k_ms: int, now_ms: int, eta: list[float], nu: list[float]
-                  ) -> tuple[list[float], list[float]]:
-        """Linear interpolation of (eta, nu) between the previous call and now (angles wrapped)."""
-        prev = self._prev
-        if prev is None or k_ms >= now_ms or now_ms == prev[0]:
-            return eta, nu
-        p_ms, p_eta, p_nu = prev
-        a = (k_ms - p_ms) / (now_ms - p_ms)
-        e = [p + a * (c - p) for p, c in zip(p_eta[:3], eta[:3])]
-        e += [wrap(p + a * wrap(c - p)) for p, c in zip(p_eta[3:], eta[3:])]
-        return e, [p + a * (c - p) for p, c in zip(p_nu, nu)]
-
-    def _dvl(self, t: float, eta: list[float], nu: list[float], world: World) -> DvlSample:
-        """Bottom-track velocity of the mounting point: v_m = v + omega x r_m (body frame)."""
-        cfg = self.config
-        noise = self._noise_dvl.next()
-        u_drop = noise[4]
-        r_m = self._dvl_mount
-        z_m = eta[2] if self._dvl_at_co else (
-            eta[2] + float(J1(eta[3], eta[4], eta[5])[2] @ r_m))      # depth of the mount
-        altitude = float(world.floor_depth) - z_m
-        lock = cfg.dvl_min_altitude <= altitude <= cfg.dvl_max_altitude and u_drop >= cfg.dvl_dropout
-        if not lock:
-            nan = float("nan")
-            return _dvl_sample(t, nan, nan, nan, False, nan)     # valid=False, altitude
-        p, q, r = nu[3], nu[4], nu[5]
-        mx, my, mz = r_m
-        sd = cfg.dvl_sigma
-        u = nu[0] + (q * mz - r * my) + sd * noise[0]   # omega x r_m
-        v = nu[1] + (r * mx - p * mz) + sd * noise[1]
-        w = nu[2] + (p * my - q * mx) + sd * noise[2]
-        return _dvl_sample(t, u, v, w, True, altitude + cfg.dvl_altitude_sigma * noise[3])
-
-    def _gyro(self, t: float, eta: list[float], nu: list[float], world: World) -> GyroSample:
-        """Yaw rate + bias (random walk) + Earth rate about body z + white noise.
-
-        The DSP-3000 in R mode outputs the rate averaged since its previous output: the
-        true part is the trapezoid (r(t - T) + r(t)) / 2 (r(t) for the first sample).
-        """
-        cfg = self.config
-        w = self._noise_gyro.next()
-        self.gyro_bias += self._gyro_walk * w[1]
-        # Earth rate in NED is Omega (cos lat, 0, -sin lat); the gyro sees its body-z part
-        earth = 0.0
-        if self._earth:
-            R = J1(eta[3], eta[4], eta[5])
-            earth = self._earth_n * R[0, 2] - self._earth_z * R[2, 2]
-        r_true = nu[5] if self._gyro_last_r is None else 0.5 * (self._gyro_last_r + nu[5])
-        self._gyro_last_r = nu[5]
-        r = r_true + self.gyro_bias + earth + cfg.gyro_sigma * w[0]
-        return _gyro_sample(t, r, True)       # valid
-
-    def _attitude(self, t: float, eta: list[float], nu: list[float], world: World) -> AttitudeSample:
-        cfg = self.config
-        w = self._noise_att.next()
-        return _attitude_sample(t, eta[3] + cfg.attitude_sigma_rp * w[0],
-                                eta[4] + cfg.attitude_sigma_rp * w[1],
-                                wrap(eta[5] + cfg.attitude_sigma_yaw * w[2]))
-
-    def _depth(self, t: float, eta: list[float], nu: list[float], world: World) -> DepthSample:
-        """Depth of the pressure port: z + (R r_port)_z + noise."""
-        cfg = self.config
-        w = self._noise_depth.next()[0]
-        z = eta[2] if self._depth_at_co else (
-            eta[2] + float(J1(eta[3], eta[4], eta[5])[2] @ self._depth_mount))   # (R r_port)_z
-        if cfg.depth_wave_pressure and world.waves is not None:
-            z += self._wave_pressure_head(t, eta, z, world)
-        return _depth_sample(t, z + cfg.depth_sigma * w)
-
-    def _wave_pressure_head(self, t: float, eta: list[float], z: float, world: World) -> float:
-        """Linear-wave dynamic pressure / (rho g) at the port, m (Airy, finite depth)."""
+    def _wave_pressure_head(self, t: float, x: float, y: float, z: float, world: World) -> float:
+        """Linear-wave dynamic pressure / (rho g) at the port (NED x, y m, depth z m) at time t
+        s, m (Airy, finite depth)."""
         if self._waves_key is not world.waves:
             waves = world.waves
             try:
@@ -457,7 +616,7 @@ class SensorSuite:
             return 0.0
         zz = max(z, 0.0)
         h = float(c.depth_m)
-        xh = eta[0] * np.cos(c.beta) + eta[1] * np.sin(c.beta)
+        xh = x * np.cos(c.beta) + y * np.sin(c.beta)
         chi = c.k * xh + c.phase - c.omega * t
         # cosh(k (h - z)) / cosh(k h), overflow-free
         f = (np.exp(-c.k * zz) + np.exp(-c.k * (2.0 * h - zz))) / (1.0 + np.exp(-2.0 * c.k * h))

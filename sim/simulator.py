@@ -261,7 +261,7 @@ class Simulator:
         self._current0 = world.current.velocity_ned()
         self._obstacles = _obstacles(world, self.hull_radius_m, self.hull_half_axis_m)
         self._rows = np.empty((2, 12))      # the states of one step call's ticks
-        self._after_ticks(self._model.k, [self._model.x[0:12].tolist()])
+        self._after_ticks(self._model.k, self._model.x[0:12].reshape(1, 12))
 
     # ------------------------------------------------------------------ construction helpers
     def _make_part(self, cfg: Any, module: str, config: str, part: str, stream: str):
@@ -323,6 +323,11 @@ class Simulator:
     def nu(self) -> np.ndarray:
         """Body velocity over ground (6,): u, v, w m/s; p, q, r rad/s."""
         return self._model.x[6:12].copy()
+
+    @property
+    def state(self) -> np.ndarray:
+        """Pose and body velocity in one copy (12,): :attr:`eta` then :attr:`nu`."""
+        return self._model.x[0:12].copy()
 
     @property
     def nu_dot(self) -> np.ndarray:
@@ -485,17 +490,15 @@ class Simulator:
             k = model.k
             done, near, failed = rk4_ticks_nb(buf, Wv, k, n, faces, posts, rows)
             n -= done
-            states = rows[:done].tolist()     # the states the RK4 steps left finite
-            if near:
-                states.pop()
-            if states:                        # hull_contact would find nothing
+            m = done - 1 if near else done    # the states the RK4 steps left finite, where
+            if m:                             # hull_contact would find nothing
                 self._in_contact = False
-                model.k = k + len(states)
-                self._after_ticks(k + 1, states)
+                model.k = k + m
+                self._after_ticks(k + 1, rows[:m])
             if near:
                 model.k += 1
                 self._resolve_contact()
-                self._after_ticks(model.k, [model.x[0:12].tolist()])
+                self._after_ticks(model.k, model.x[0:12].reshape(1, 12))
             if failed:
                 raise model.left_range()
 
@@ -541,26 +544,38 @@ class Simulator:
             if c is None:
                 break
 
-    def _after_ticks(self, k: int, states: list[list[float]]) -> None:
+    def _after_ticks(self, k: int, rows: np.ndarray) -> None:
         """Sample the sensors and the sonar after each of the physics ticks ``k``, ``k + 1``,
-        ..., whose states' first 12 items (floats) are ``states``, in tick order."""
-        dt_ms, sensors, sonar, out, world = self.dt_ms, self.sensors, self.sonar, self._out, self.world
-        for s in states:
-            t_ms = k * dt_ms                 # the tick's time, whole ms (int(round(t * 1000)))
-            if sensors is not None:
-                out.extend(sensors.sample_ms(t_ms, s[0:6], s[6:12], world))
+        ..., whose states' first 12 items are ``rows`` ((n, 12) float64, C-ordered), in tick
+        order: the sensors' samples of all of them in one call
+        (:meth:`sim.sensors.SensorSuite.sample_ticks`), a tick's sonar frames after its
+        sensors' samples."""
+        dt_ms, sensors, sonar, out = self.dt_ms, self.sensors, self.sonar, self._out
+        samples = sensors.sample_ticks(k, dt_ms, rows, self.world) if sensors is not None else []
+        n = rows.shape[0]
+        t_last = (k + n - 1) * dt_ms
+        pending = self._pending
+        if self.scanner is None and (sonar is None or (
+                t_last < self._next_capture_ms - 1e-9 and not (pending and pending[0][0] <= t_last))):
+            out.extend(samples)               # no sonar frame captured or due in these ticks
+            return
+        ends = sensors.tick_ends(n) if sensors is not None else [0] * n
+        j, world = 0, self.world
+        for i in range(n):
+            t_ms = (k + i) * dt_ms            # the tick's time, whole ms (int(round(t * 1000)))
+            e = ends[i]
+            out.extend(samples[j:e])
+            j = e
             if sonar is not None:
                 if t_ms >= self._next_capture_ms - 1e-9:
-                    self._capture(t_ms, s)
-                pending = self._pending
+                    self._capture(t_ms, rows[i])
                 while pending and pending[0][0] <= t_ms:
                     out.append(pending.popleft()[1])
             if self.scanner is not None:
-                out.extend(self.scanner.on_tick(t_ms / 1000.0, self._sonar_pose_at(np.array(s[0:6])),
+                out.extend(self.scanner.on_tick(t_ms / 1000.0, self._sonar_pose_at(np.array(rows[i, 0:6])),
                                                 world))
-            k += 1
 
-    def _capture(self, t_ms: int, s: list[float]) -> None:
+    def _capture(self, t_ms: int, s: np.ndarray) -> None:
         """A sonar frame (or fix) captured at ``t_ms`` (ms) from the state ``s`` (12 floats),
         held for the sonar's latency."""
         pose = self._sonar_pose_at(np.array(s[0:6]))

@@ -1,6 +1,7 @@
 """Navigation-sensor models (sim/sensors.py): rates, stamps, noise, bias, dropout, config."""
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -299,3 +300,62 @@ def test_slot_maker_refuses_a_class_that_checks_its_fields_or_is_not_frozen():
     for cls, word in ((Checked, "__post_init__"), (Mutable, "frozen")):
         with pytest.raises(TypeError, match=word):
             slot_maker(cls)
+
+
+# ------------------------------------------------------------------ a step's ticks in one call
+def _states(n: int, seed: int) -> np.ndarray:
+    """n random true states (eta, nu) near ETA0, yaw anywhere, shape (n, 12)."""
+    rng = np.random.default_rng(seed)
+    x = np.empty((n, 12))
+    x[:, 0:3] = ETA0[0:3] + rng.normal(0.0, 0.3, (n, 3))
+    x[:, 3:5] = rng.normal(0.0, 0.2, (n, 2))
+    x[:, 5] = rng.uniform(-math.pi, math.pi, n)
+    x[:, 6:12] = rng.normal(0.0, 0.3, (n, 6))
+    return x
+
+
+@pytest.mark.parametrize("dt_ms, kw", [
+    (10, {}),
+    (20, {"latitude_deg": 55.9, "dvl_mount": (0.2, -0.1, 0.3), "depth_mount": (-0.3, 0.05, -0.1)}),
+    (30, {"dvl_dropout": 0.3, "dvl_max_altitude": 3.4}),
+    (10, {"gyro_rate_hz": 200.0, "attitude_rate_hz": 40.0, "depth_wave_pressure": True}),
+])
+def test_a_steps_ticks_sampled_in_one_call_give_one_call_a_ticks_samples(dt_ms, kw):
+    """The simulator samples a step's ticks in one call (sample_ticks): the same samples, bit
+    for bit and in the same order, as one call a tick, through sub-stepped sensors, mounts off
+    CO, the Earth rate, lost bottom lock and the waves' dynamic head, across noise blocks."""
+    from sim.waves import RegularWave
+    world = World(floor_depth=4.0, waves=RegularWave(0.2, 3.0, 30.0, 4.0))
+    cfg = SensorConfig(**kw)
+    x = _states(700, 8)
+    one, step = SensorSuite(cfg, np.random.default_rng(9)), SensorSuite(cfg, np.random.default_rng(9))
+    expected, got, k = [], [], 1
+    for i, s in enumerate(x):
+        expected.append(one.sample((k + i) * dt_ms / 1000.0, s[0:6], s[6:12], world))
+    for n in (1, 5, 2, 300, 3, 389):            # steps of several ticks, 700 in all
+        got += step.sample_ticks(k, dt_ms, x[k - 1:k - 1 + n], world)
+        # where each tick's samples end, as the simulator interleaves its sonar frames
+        assert step.tick_ends(n) == np.cumsum([len(e) for e in expected[k - 1:k - 1 + n]]).tolist()
+        k += n
+    flat = [s for tick in expected for s in tick]
+    assert len(got) == len(flat) > 700
+    for a, b in zip(got, flat):
+        assert type(a) is type(b)
+        assert np.array_equal(np.array(dataclasses.astuple(a)), np.array(dataclasses.astuple(b)),
+                              equal_nan=True)
+    assert step.gyro_bias == one.gyro_bias
+
+
+def test_noise_is_each_sensors_own_generators_draws_in_blocks_of_256():
+    """The gyro's white noise is its child generator's standard normals after the turn-on
+    bias's, 256 samples' (white, walk) pairs at a time: with the bias and its walk off and a
+    still vehicle, sample i reads sigma times the i-th pair's first draw."""
+    cfg = SensorConfig(gyro_bias_sd=0.0, gyro_bias_walk=0.0, dvl_rate_hz=0.0,
+                       attitude_rate_hz=0.0, depth_rate_hz=0.0)
+    suite = SensorSuite(cfg, np.random.default_rng(21))
+    gyro_rng = np.random.default_rng(21).spawn(4)[1]
+    gyro_rng.standard_normal()                  # the turn-on bias
+    draws = np.concatenate([gyro_rng.standard_normal((256, 2)) for _ in range(3)])
+    rows = np.tile(np.concatenate([ETA0, np.zeros(6)]), (600, 1))
+    got = [g.r for g in suite.sample_ticks(0, 10, rows, WORLD)]
+    assert got == (cfg.gyro_sigma * draws[:600, 0]).tolist()

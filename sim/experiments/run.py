@@ -232,12 +232,12 @@ def _run(scenario: Any, seed: int | None, duration: float | None, record: str | 
     n = int(round(dur * cfg.control_rate_hz))
     rows = np.empty((n, len(CSV_COLUMNS) - 1))
     # each tick's engine values (ENGINE_COLUMNS, est.psi in rad, one after another in
-    # ``block``) and its simulator state (eta, nu) are moved into ``rows`` and scored on the
-    # truth a block of ticks at a time (flush_rows: one compiled call a block, not one a tick)
+    # ``block``) and its simulator state (eta, nu: Simulator.state) are moved into ``rows`` and
+    # scored on the truth a block of ticks at a time (flush_rows: one compiled call a block,
+    # not one a tick)
     block: list[float] = []
     n_engine = len(ENGINE_COLUMNS)
-    etas: list[np.ndarray] = []
-    nus: list[np.ndarray] = []
+    states: list[np.ndarray] = []
     faces = np.array([wall_face(w) for w in walls]).reshape(-1, 4)
     normals = np.array([math.radians(w.normal_deg) for w in walls])
     wall_index = {id(w): i for i, w in enumerate(walls)}
@@ -248,13 +248,15 @@ def _run(scenario: Any, seed: int | None, duration: float | None, record: str | 
     closest = [math.inf]
     fix_err = [0.0, 0.0]        # m, deg: worst applied fix against the truth at its capture
     fixes_seen = engine.fixes_accepted
-    poses: deque[tuple[float, np.ndarray]] = deque(maxlen=100)  # recent (t, eta): the truth at capture
+    # recent (t, (eta, nu)): the truth at capture
+    poses: deque[tuple[float, np.ndarray]] = deque(maxlen=100)
     frames_seen = engine.frame_id
     seconds = {"lines": 0, "false": 0, "examples": []}  # second lines reported, judged on the truth
 
     def pose_at(t_capture: float) -> np.ndarray:
+        """The true pose eta (6,) of the tick nearest ``t_capture`` s."""
         ts = np.array([p[0] for p in poses])
-        return poses[int(np.argmin(np.abs(ts - t_capture)))][1]
+        return poses[int(np.argmin(np.abs(ts - t_capture)))][1][0:6]
 
     def check_second_lines(eng: Any) -> None:
         """Count the frame's further lines and those that are no wall of the world."""
@@ -295,18 +297,16 @@ def _run(scenario: Any, seed: int | None, duration: float | None, record: str | 
     def flush_rows(end: int) -> None:
         """The rows of the ticks since the last flush into ``rows``, ending before row ``end``:
         their engine values, and their truth scored from their states (:func:`score_states`)."""
-        m = len(etas)
+        m = len(states)
         if m:
             a = end - m
             rows[a:end, ENGINE_COLUMNS] = np.fromiter(block, float, m * n_engine).reshape(m, n_engine)
             rows[a:end, 5] = np.degrees(rows[a:end, 5])     # psi_est_deg (math.degrees's bits)
-            states = np.concatenate((np.concatenate(etas).reshape(m, 6),
-                                     np.concatenate(nus).reshape(m, 6)), axis=1)
             rows[a:end, TRUTH_COLUMNS], closest[0] = score_states(
-                states, world, faces, normals, wall_index, closest[0])
+                np.concatenate(states).reshape(m, 12), world, faces, normals, wall_index,
+                closest[0])
             block.clear()
-            etas.clear()
-            nus.clear()
+            states.clear()
 
     # the setpoint read last and its values (a frozen Setpoint: read once)
     sp_seen: Any = None
@@ -325,8 +325,8 @@ def _run(scenario: Any, seed: int | None, duration: float | None, record: str | 
             a = eng.command({"op": "set", "values": dict(item.values)})
             if not a.get("ok"):
                 raise RuntimeError(f"schedule at {item.t_s} s rejected: {a.get('error')}")
-        eta_now = simulator.eta          # a copy of the state: kept as it is
-        poses.append((t, eta_now))
+        x_now = simulator.state          # a copy of the state (eta, nu): kept as it is
+        poses.append((t, x_now))
         if eng.fixes_accepted != fixes_seen:
             fixes_seen = eng.fixes_accepted
             check_fix(eng)
@@ -339,8 +339,7 @@ def _run(scenario: Any, seed: int | None, duration: float | None, record: str | 
             mode_changes.append([round(t, 6), mode, eng.mode_reason])
         tau = eng.tau.tolist()
         if k < n:
-            etas.append(eta_now)         # scored with the block (flush_rows)
-            nus.append(simulator.nu)
+            states.append(x_now)         # scored with the block (flush_rows)
             est = eng.estimate
             sp = eng.follower.setpoint
             if sp is not sp_seen:
@@ -352,17 +351,17 @@ def _run(scenario: Any, seed: int | None, duration: float | None, record: str | 
             put((t, est.x, x_d, est.psi, psi_d_deg, est.z, z_d, est.ydot, ydot_d,
                  ydot_d if yd_force is None else yd_force))
             put(tau)
-            if len(etas) == block_ticks:
+            if len(states) == block_ticks:
                 flush_rows(k + 1)
             modes.append(mode)
             if ident_ticks is not None:
                 st = eng.ident_status()
-                nu = simulator.nu
                 ident_ticks.append((t, mode == "IDENT", st.get("axis") if st else None,
-                                    eng.errors.get("e_z") is not None, *tau, *nu[[0, 1, 2, 5]],
-                                    *eta_now[[2, 3, 4]], *eta_now[[0, 1, 2, 5]], sp.z_d))
+                                    eng.errors.get("e_z") is not None, *tau, *x_now[[6, 7, 8, 11]],
+                                    *x_now[[2, 3, 4]], *x_now[[0, 1, 2, 5]], sp.z_d))
         else:   # a tick past the series' rows: its clearance still counts
-            _, _, _, _, p = true_wall_state_and_sonar(eta_now, simulator.nu, wall_of(eta_now))
+            eta_now = x_now[0:6]
+            _, _, _, _, p = true_wall_state_and_sonar(eta_now, x_now[6:12], wall_of(eta_now))
             closest[0] = min(closest[0], world.clearance(p))
         if True in eng.saturated.tolist() and mode not in ("DISARMED", "FAILSAFE"):
             sat_ticks += 1
