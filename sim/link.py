@@ -1,8 +1,9 @@
 """SimLink: the simulator behind the :class:`core.link.Link` interface, plus lockstep ``advance``.
 
-The link clock is simulation time. Samples are collected as the simulator produces them (so
-health reflects arrival even before the core polls) and handed out by :meth:`SimLink.poll`,
-oldest first, stamped with their measurement time.
+The link clock is simulation time. Samples are collected from the simulator when the core
+polls or asks for health (so health reflects arrival even before the core polls; with a fault
+injector, after every ``advance``) and handed out by :meth:`SimLink.poll`, oldest first,
+stamped with their measurement time.
 
 With a :class:`sim.faults.FaultInjector` (``faults``), every sample passes through its
 ``filter`` on the way (blackouts, invalid flags, spikes, a garbled serial line, clutter),
@@ -102,8 +103,10 @@ class SimLink:
                 self._advance_n = (dt, n)
         if self._closed:
             raise RuntimeError("advance: link is closed")
-        if self.faults is not None:
-            self.faults.before_step(self.sim, self.sim.t)
+        if self.faults is None:               # the samples wait in the simulator for the next
+            self.sim.step(n)                  # poll or health (nothing filters them)
+            return
+        self.faults.before_step(self.sim, self.sim.t)
         self.sim.step(n)
         self._collect()
 
@@ -151,9 +154,17 @@ class SimLink:
         """Every sample since the previous call, oldest first (arrival order)."""
         if self._closed:
             return []
-        self._collect()
-        out, self._queue = self._queue, []
-        return out
+        if self._queue or self.faults is not None:
+            self._collect()
+            out, self._queue = self._queue, []
+            return out
+        new = self.sim.drain()                # (_collect, without the queue between)
+        if new:
+            uncounted = self._uncounted
+            uncounted.append(new)
+            if len(uncounted) >= _UNCOUNTED_MAX:
+                self._count()
+        return new.copy()                     # the caller's own list, as the queue was
 
     def send_tau(self, tau: np.ndarray) -> None:
         """Command X, Y, Z (N), N (N m); saturated to tau_max, zero while disarmed.
