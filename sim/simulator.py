@@ -465,8 +465,9 @@ class Simulator:
 
         The ticks' RK4 steps run in one compiled call (:func:`sim.dynamics.rk4_ticks_nb`) up
         to a tick that brings the hull within reach of an obstacle, whose contact is resolved
-        before the next; each tick's sensors and sonar are then sampled on its own state and
-        time, in tick order (they do not act on the physics).
+        before the next; each tick's sensors and sonar are then sampled on its own state (after
+        its contact's projection) and time, in tick order, the sensors' of all the ticks in
+        one call (they do not act on the physics).
 
         Raises
         ------
@@ -486,21 +487,27 @@ class Simulator:
         if rows.shape[0] < n:
             rows = self._rows = np.empty((n, 12))
         buf, Wv = model._buf, model.Wv
+        k_first, done_all = model.k + 1, 0    # the ticks done, their states in rows[:done_all]
         while n:
             k = model.k
-            done, near, failed = rk4_ticks_nb(buf, Wv, k, n, faces, posts, rows)
+            done, near, failed = rk4_ticks_nb(buf, Wv, k, n, faces, posts,
+                                              rows[done_all:] if done_all else rows)
             n -= done
             m = done - 1 if near else done    # the states the RK4 steps left finite, where
             if m:                             # hull_contact would find nothing
                 self._in_contact = False
                 model.k = k + m
-                self._after_ticks(k + 1, rows[:m])
             if near:
                 model.k += 1
                 self._resolve_contact()
-                self._after_ticks(model.k, model.x[0:12].reshape(1, 12))
+                rows[done_all + done - 1] = model.x[0:12]    # its state after the contact
+            done_all += done
             if failed:
+                if done_all:
+                    self._after_ticks(k_first, rows[:done_all])
                 raise model.left_range()
+        if done_all:                          # the sensors and sonar after the ticks, in order
+            self._after_ticks(k_first, rows if done_all == rows.shape[0] else rows[:done_all])
 
     def _obstacle_rows(self) -> tuple[np.ndarray, np.ndarray]:
         """The faces and posts :func:`sim.dynamics.near_obstacle_nb` tests, for the world and
