@@ -24,11 +24,13 @@ depth          10 Hz     Keller Series 33X-like: depth of the sensor (default at
                          noise 2 mm; optionally the wave dynamic pressure (off by default).
 =============  ========  =====================================================================
 
-Timing: the suite is called every physics tick with the true state. Each sensor fires at
+Timing: the suite is given the true state of every physics tick (the simulator's call, once
+a step, :meth:`SensorSuite.sample_ticks`, compiled: :func:`sensor_ticks_nb`; each sensor's
+reading is its one compiled function, ``dvl_reading_nb`` etc.). Each sensor fires at
 the integer-millisecond multiples of its period (``1000 / rate`` must be a whole number of
 ms), so there is no drift. When the physics step is longer than a sensor's period (a 100 Hz
 gyro on a 20 ms step), the samples in between are sub-stepped: the state is interpolated
-linearly between the previous and the current call. Every sample is stamped with its
+linearly between the previous tick and this one. Every sample is stamped with its
 measurement time. A rate of 0 switches a sensor off.
 
 Randomness: four child generators are spawned from the one given, in the fixed order DVL,
@@ -451,7 +453,7 @@ class SensorSuite:
         st[_DEPTH_MX:_DEPTH_MZ + 1] = cfg.depth_mount
         st[_DEPTH_CO] = not any(cfg.depth_mount)
         self._st = st
-        #: the rows :func:`sensor_ticks_nb` writes (grown as needed) and its ticks' ends
+        #: the rows :func:`sensor_ticks_nb` writes (grown as needed; the last column each row's tick)
         self._out = np.empty((16, _ROW))
         self._m = 0                                 # the rows of the last call
         self._world: World | None = None           # the world whose floor and waves st holds
