@@ -43,11 +43,13 @@ from numba import njit
 
 from core.blas import gemv
 from core.fossen import (SONAR_LEVER_ARM, J1_nb, J1_rows_nb, coriolis_matrix, damping_matrix,
-                         restoring_forces, rigid_body_mass, wrap)
+                         restoring_forces, rigid_body_mass, wrap, wrap_nb)
 from core.fusion import along_wall_rate
 from core.validate import ParameterError, bounded as _bounded, number as _number
 
 ACTUATED = (0, 1, 2, 5)  # rows/DOFs u, v, w, r of the 6-DOF model
+
+_empty = np.empty
 
 # --------------------------------------------------------------------------------------------
 # gains and setpoint
@@ -695,28 +697,27 @@ def integral_action(I: np.ndarray, fi: np.ndarray, sat: np.ndarray, errors: tupl
 
 
 @njit(cache=True)
-def control_tick(e_x: float, e_z: float, e_psi: float, phi: float, theta: float, psi: float,
-                 u: float, v: float, w: float, r: float, ydot_d: float, e_ydot: float,
+def control_tick(x: float, psi: float, z: float, phi: float, theta: float, u: float, v: float,
+                 w: float, r: float, x_d: float, z_d: float, psi_d: float, ydot_d: float,
                  I: np.ndarray, fi: np.ndarray, sat: np.ndarray, model: tuple, k_kin: tuple,
                  k_dyn: tuple, k_i: tuple, tau_max: np.ndarray, lever_x: float, v_max: float,
-                 dt: float):
-    """One control tick's laws, in the order :meth:`WallFollower.step` applies them: eq. 7,
-    its rate, both moved to CO, eq. 8 plus the integral force of the ticks before,
-    saturation; then the integrators advance (:func:`integral_action`, when ``dt > 0``).
+                 dt: float, tau: np.ndarray, tau_raw: np.ndarray, f_I: np.ndarray):
+    """One control tick's laws from the estimated state, in the order :meth:`WallFollower.step`
+    applies them: the errors (the {I} distance and depth errors, the wrapped yaw error, the
+    vehicle's along-wall speed error: :func:`core.fusion.along_wall_rate`), eq. 7, its rate,
+    both moved to CO, eq. 8 plus the integral force of the ticks before, saturation; then the
+    integrators advance (:func:`integral_action`, when ``dt > 0``).
 
     Parameters
     ----------
-    e_x, e_z, e_psi : float
-        {I} errors (:func:`kinematic_control`), m and rad.
-    phi, theta, psi : float
+    x, psi, z : float
+        Estimated distance to the wall (m), wall-relative yaw (rad), depth of CO (m).
+    phi, theta : float
         rad.
     u, v, w, r : float
         Estimated body velocity at CO (m/s) and yaw rate (rad/s).
-    ydot_d : float
-        Desired along-wall velocity, m/s.
-    e_ydot : float
-        The vehicle's (CO's) along-wall speed error, m/s (what the along-wall integrator
-        integrates).
+    x_d, z_d, psi_d, ydot_d : float
+        The setpoint this tick flies to (m, m, rad, m/s).
     I, fi, sat : ndarray, shape (3,)
         The integrators' state (:func:`integral_action`), updated in place: ``sat`` takes
         this tick's saturation of X, Y, Z.
@@ -732,35 +733,49 @@ def control_tick(e_x: float, e_z: float, e_psi: float, phi: float, theta: float,
         Eq. 7's approach bound, m/s (0: unbounded).
     dt : float
         Control period, s (0: the integrators hold).
+    tau, tau_raw : ndarray, shape (4,)
+        Written: the saturated and unsaturated X, Y, Z (N), N (N m). (The caller's new
+        arrays: an array made here costs more to hand back to Python than one passed in.)
+    f_I : ndarray, shape (3,)
+        Written: the integral force this tick's command carries, ``-fi`` before the update,
+        {I}, N.
 
     Returns
     -------
-    tau, tau_raw : ndarray, shape (4,)
-        Saturated and unsaturated X, Y, Z (N), N (N m).
     flags : int
         X, Y, Z, N clipped, bits 1, 2, 4, 8 (:data:`SATURATION_FLAGS` holds them as arrays).
-    f_I : ndarray, shape (3,)
-        The integral force this tick's command carries, ``-fi`` before the update, {I}, N.
+    e_x : float
+        The distance error ``x - x_d``, m (operator sign).
+    e_psi, e_z, e_ydot : float
+        The wrapped yaw error (rad), the depth error (m), the along-wall speed error (m/s).
     nu_d, nu_d_dot : tuple of 4 floats
         Desired (u, v, w, r) at CO and their rates.
     """
-    f_I = -fi                                       # the integral force applied this tick, {I}
+    e_x = -(x - x_d)                                # {I} coordinate error (X_I = -x)
+    e_z = z - z_d
+    e_psi = wrap_nb(psi - psi_d)
+    # the vehicle's (CO's) speed along the wall, as its DVL measures it (the paper's Fig. 9):
+    # the sonar head's own swing l r under wave-frequency yaw stays out of it
+    e_ydot = along_wall_rate(psi, phi, theta, (u, v, w)) - ydot_d
+    for k in range(3):
+        f_I[k] = -fi[k]                             # the integral force applied this tick, {I}
     v1_sonar = np.array((u, v + lever_x * r, w))     # sonar-point velocity (q dropped)
     v1_d, r_d = kinematic_control(e_x, e_z, e_psi, phi, theta, psi, ydot_d, k_kin, v_max)
     v1_d_dot, r_d_dot = kinematic_control_rates(v1_d, phi, theta, psi, v1_sonar, r, k_kin,
                                                 approach_saturated(e_x, k_kin[0], v_max))
     nu_d, nu_d_dot = sonar_to_co(v1_d, r_d, lever_x), sonar_to_co(v1_d_dot, r_d_dot, lever_x)
-    tau_raw = (dynamic_control(nu_d, nu_d_dot, (u, v, w, 0.0, 0.0, r), phi, theta, psi,
-                               e_x, e_z, e_psi, model, k_dyn, lever_x)
-               + integral_force_at_co(f_I, phi, theta, psi))
-    tau, saturated = saturate(tau_raw, tau_max)
+    tau_raw[:] = (dynamic_control(nu_d, nu_d_dot, (u, v, w, 0.0, 0.0, r), phi, theta, psi,
+                                  e_x, e_z, e_psi, model, k_dyn, lever_x)
+                  + integral_force_at_co(f_I, phi, theta, psi))
+    saturated_tau, saturated = saturate(tau_raw, tau_max)
+    tau[:] = saturated_tau
     flags = 0
     for k in range(4):
         flags |= saturated[k] << k
     sat[0], sat[1], sat[2] = saturated[0], saturated[1], saturated[2]
     if dt > 0.0:
         integral_action(I, fi, sat, (e_x, e_ydot, e_z), dt, k_i, tau_max, (True, True, True))
-    return tau, tau_raw, flags, f_I, nu_d, nu_d_dot
+    return flags, x - x_d, e_psi, e_z, e_ydot, nu_d, nu_d_dot
 
 
 # --------------------------------------------------------------------------------------------
@@ -1029,25 +1044,19 @@ class WallFollower:
         TOO NEAR; each within :data:`SETPOINT_BOUNDS` by its making: not checked again),
         m, m, m/s. Other parameters as :meth:`step`."""
         sp, model = self._setpoint, self._model
-        x_d = sp.x_d if x_d is None else x_d
-        z_d = sp.z_d if z_d is None else z_d
-        ydot_d = sp.ydot_d if ydot_d is None else float(ydot_d)
-        e_x = -(x - x_d)                           # {I} coordinate error (X_I = -x)
-        e_z = float(z - z_d)
-        e_psi = float(wrap(psi - sp.psi_d))
-        # the vehicle's (CO's) speed along the wall, as its DVL measures it (the paper's
-        # Fig. 9): the sonar head's own swing l r under wave-frequency yaw stays out of it
-        e_ydot = along_wall_rate(psi, phi, theta, (u, v, w)) - ydot_d
         k_kin, k_dyn, k_i = self._gain_tuples()
-        # eq. 7, its rate, eq. 8 with the integral force, saturation, then the integrators
-        # (compiled: control_tick; the saturation flags one of SATURATION_FLAGS)
-        tau, tau_raw, flags, f_I, nu_d, nu_d_dot = control_tick(
-            e_x, e_z, e_psi, float(phi), float(theta), float(psi), float(u), float(v),
-            float(w), float(r), ydot_d, e_ydot, self._I, self._fi, self._sat, model.terms,
-            k_kin, k_dyn, k_i, model.tau_max, self.lever_arm[0], float(self.approach_speed_mps),
-            float(dt))
-        return (tau, tau_raw, SATURATION_FLAGS[flags], nu_d, nu_d_dot, float(x - x_d), e_psi,
-                e_z, e_ydot, f_I)
+        tau, tau_raw, f_I = _empty(4), _empty(4), _empty(3)
+        # the errors, eq. 7, its rate, eq. 8 with the integral force, saturation, then the
+        # integrators (compiled: control_tick; the saturation flags one of SATURATION_FLAGS)
+        flags, e_x, e_psi, e_z, e_ydot, nu_d, nu_d_dot = control_tick(
+            float(x), float(psi), float(z), float(phi), float(theta), float(u), float(v),
+            float(w), float(r), sp.x_d if x_d is None else float(x_d),
+            sp.z_d if z_d is None else float(z_d), sp.psi_d,
+            sp.ydot_d if ydot_d is None else float(ydot_d), self._I, self._fi, self._sat,
+            model.terms, k_kin, k_dyn, k_i, model.tau_max, self.lever_arm[0],
+            float(self.approach_speed_mps), float(dt), tau, tau_raw, f_I)
+        return (tau, tau_raw, SATURATION_FLAGS[flags], nu_d, nu_d_dot, e_x, e_psi, e_z, e_ydot,
+                f_I)
 
     def step(self, x: float, psi: float, z: float, phi: float, theta: float,
              u: float, v: float, w: float, r: float, dt: float = 0.0) -> ControlOutput:

@@ -27,7 +27,7 @@ from numba import njit
 
 from core.blas import gemv
 
-__all__ = ["SONAR_LEVER_ARM", "wrap", "skew", "J1", "J1_rows", "J1_of", "J1_rows_nb", "J1_nb", "J2",
+__all__ = ["SONAR_LEVER_ARM", "wrap", "wrap_nb", "skew", "J1", "J1_rows", "J1_of", "J1_rows_nb", "J1_nb", "J2",
            "rigid_body_mass", "coriolis_matrix", "damping_matrix", "restoring_forces"]
 
 
@@ -40,6 +40,11 @@ SONAR_LEVER_ARM: tuple[float, float, float] = (0.35, 0.0, 0.0)
 def wrap(a: float) -> float:
     """Wrap an angle to [-pi, pi), rad."""
     return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+#: :func:`wrap` compiled, for the compiled laws (numba's float ``%`` is Python's, to the bit:
+#: tests/test_control.py)
+wrap_nb = njit(cache=True)(wrap)
 
 
 def skew(a: np.ndarray) -> np.ndarray:

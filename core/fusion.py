@@ -49,9 +49,10 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
+from numba import njit
 
 from core.detect.config import DetectorConfig
-from core.fossen import SONAR_LEVER_ARM, J1_rows, wrap
+from core.fossen import SONAR_LEVER_ARM, J1_rows_nb, wrap
 from core.messages import AttitudeSample, DepthSample, DvlSample, GyroSample
 from core.validate import positive
 
@@ -125,7 +126,13 @@ class Estimate:
     dead_reckoning: bool = False
 
 
-def distance_rate(psi: float, phi: float, theta: float, v1: np.ndarray) -> float:
+#: the compiled rates' one signature: (psi, phi, theta, v1) floats and a tuple of 3 floats
+#: (given, so that a caller's int or numpy float converts, never compiles again mid-loop)
+_RATE_SIGNATURE = "float64(float64, float64, float64, UniTuple(float64, 3))"
+
+
+@njit(_RATE_SIGNATURE, cache=True)
+def distance_rate(psi: float, phi: float, theta: float, v1: tuple) -> float:
     """Rate of change of the wall distance, ``dx/dt = -J1^1(eta2) v1`` (paper eq. 2 and the
     x-dot relation of II-B-2, sign flipped because x here is a distance and {I}'s x axis
     points into the wall).
@@ -134,7 +141,7 @@ def distance_rate(psi: float, phi: float, theta: float, v1: np.ndarray) -> float
     ----------
     psi, phi, theta : float
         Wall-relative yaw, roll, pitch, rad.
-    v1 : sequence of 3 floats
+    v1 : tuple of 3 floats
         Body velocity of the sonar point (u, v, w), m/s.
 
     Returns
@@ -144,24 +151,30 @@ def distance_rate(psi: float, phi: float, theta: float, v1: np.ndarray) -> float
     Notes
     -----
     Plain floats summed in index order, as numpy's dot of a row with ``v1`` sums them (the
-    same to the bit; this runs several times a tick).
+    same to the bit). Compiled (numba, cached: the dead reckoning's step and the control
+    law call it compiled, once a tick each); J1 is eq. 2's formula compiled
+    (:func:`core.fossen.J1_rows_nb`).
     """
-    J = J1_rows(phi, theta, psi)[0]
+    J = J1_rows_nb(phi, theta, psi)[0]
     u, v, w = v1
     return -float(J[0] * u + J[1] * v + J[2] * w)
 
 
-def along_wall_rate(psi: float, phi: float, theta: float, v1: np.ndarray) -> float:
+@njit(_RATE_SIGNATURE, cache=True)
+def along_wall_rate(psi: float, phi: float, theta: float, v1: tuple) -> float:
     """Velocity along the wall, ``ydot = J1^2(eta2) v1`` (second row of paper eq. 2).
 
     Parameters as :func:`distance_rate` (``v1`` the velocity of the point whose speed along
-    the wall is wanted: the estimate's ``ydot`` is CO's); returns m/s.
+    the wall is wanted: the estimate's ``ydot`` is CO's); returns m/s. Compiled, as
+    :func:`distance_rate`.
     """
-    J = J1_rows(phi, theta, psi)[1]
+    J = J1_rows_nb(phi, theta, psi)[1]
     u, v, w = v1
     return float(J[0] * u + J[1] * v + J[2] * w)
 
 
+@njit("UniTuple(float64, 3)(float64, float64, float64, float64, float64, float64, float64, "
+      "float64, UniTuple(float64, 3))", cache=True)
 def dead_reckoning_step(x: float, psi: float, xdot: float, r0: float, dt: float, r1: float,
                         phi: float, theta: float, v1) -> tuple[float, float, float]:
     """One tick of the dead reckoning: the paper's fusion sums (II-B-2) on eq. 2,
@@ -179,13 +192,19 @@ def dead_reckoning_step(x: float, psi: float, xdot: float, r0: float, dt: float,
         Time since the previous tick, s.
     r1, phi, theta : float
         This tick's yaw rate (rad/s), roll and pitch (rad).
-    v1 : sequence of 3 floats
+    v1 : tuple of 3 floats
         This tick's body velocity of the sonar point, m/s.
 
     Returns
     -------
     (x, psi, xdot) : floats
         This tick's distance (m), yaw (rad, unwrapped) and distance rate (m/s).
+
+    Notes
+    -----
+    Compiled (numba, cached) with the rate: one call a tick. Plain floats, the same
+    operations in the same order as the Python they were (the same bits: bench/bench_fusion.py
+    replays a run's calls against the tree before).
     """
     psi1 = psi + 0.5 * dt * (r0 + r1)
     xdot1 = distance_rate(psi1, phi, theta, v1)

@@ -8,7 +8,7 @@ import pytest
 
 from core.control import (Gains, NominalModel, Setpoint, WallFollower, dynamic_control,
                           kinematic_control, kinematic_control_rates, saturate, sonar_to_co)
-from core.fossen import J1, SONAR_LEVER_ARM
+from core.fossen import J1, SONAR_LEVER_ARM, wrap
 
 PAPER = Gains(kx=0.7, kz=0.5, kpsi=0.35, ku=0.5, kv=0.2, kw=0.5, kr=0.5)  # as printed
 PAPER_SI = Gains()  # the defaults: printed kinematic gains, dynamic gains x tau_max, kv 10
@@ -460,9 +460,17 @@ def test_compiled_laws_equal_their_numpy_form_to_the_bit():
         f_I = rng.normal(scale=2.0, size=3)
         u, v, w, r = rng.normal(scale=0.3, size=4).tolist()
         I, fi, sat_state = np.zeros(3), -f_I, np.zeros(3, bool)   # dt 0: the integrators hold
-        tau, tau_raw, flags, f_used, nd, ndd = control_tick(
-            e_x, e_z, e_psi, phi, theta, psi, u, v, w, r, ydot_d, 0.0, I, fi, sat_state,
-            model.terms, g.kinematic, g.dynamic, g.integral, model.tau_max, l, 0.0, 0.0)
+        # the state whose errors the tick computes: e_x = -(x - x_d), e_z, e_psi wrapped
+        x_d, z_d, psi_d = 2.5, 0.75, float(rng.uniform(-0.5, 0.5))
+        x, z = x_d - e_x, z_d + e_z
+        e_x, e_z, e_psi = -(x - x_d), z - z_d, wrap(psi - psi_d)
+        tau, tau_raw, f_used = np.empty(4), np.empty(4), np.empty(3)
+        flags, e_x_op, e_psi_t, e_z_t, e_ydot, nd, ndd = control_tick(
+            x, psi, z, phi, theta, u, v, w, r, x_d, z_d, psi_d, ydot_d, I, fi, sat_state,
+            model.terms, g.kinematic, g.dynamic, g.integral, model.tau_max, l, 0.0, 0.0,
+            tau, tau_raw, f_used)
+        assert (e_x_op, e_psi_t, e_z_t) == (x - x_d, e_psi, e_z)
+        assert e_ydot == float(R[1] @ np.array([u, v, w])) - ydot_d   # eq. 2's row, CO's
         sat = SATURATION_FLAGS[flags]
         assert bits(f_used) == bits(f_I) and sat_state.tolist() == sat.tolist()[:3]
         v1_d, r_d = kinematic_control.py_func(e_x, e_z, e_psi, phi, theta, psi, ydot_d,
@@ -528,11 +536,16 @@ def test_compiled_integrators_equal_their_python_form_to_the_bit_over_a_run_of_t
             for k in range(3):
                 clamped[k] |= g.integral[k] > 0.0 and abs(fi_py[k]) == 0.25 * float(tm[k])
         # the whole tick: the command uses -fi of before, then the integrators advance
-        e_x, e_ydot, e_z = 0.05, 0.01, -0.03
+        # 5 cm too near, 3 cm too shallow, moving along the wall at 0.035 m/s for 0.025
+        x, x_d, z, z_d, psi = 2.45, 2.5, 0.72, 0.75, 0.1
         fi_before, I_py, fi_py = fi.copy(), I.tolist(), fi.tolist()
-        tau, tau_raw, flags, f_I, _, _ = control_tick(
-            e_x, e_z, 0.01, 0.0, 0.0, 0.1, 0.0, 0.0, 0.0, 0.0, 0.025, e_ydot, I, fi, sat,
-            model.terms, g.kinematic, g.dynamic, g.integral, tm, 0.35, 0.0, 0.02)
+        tau, tau_raw, f_I = np.empty(4), np.empty(4), np.empty(3)
+        flags, _, _, e_z, e_ydot, _, _ = control_tick(
+            x, psi, z, 0.0, 0.0, 0.035 * math.sin(psi), 0.035 * math.cos(psi), 0.0, 0.0, x_d,
+            z_d, 0.09, 0.025, I, fi, sat, model.terms, g.kinematic, g.dynamic, g.integral, tm,
+            0.35, 0.0, 0.02, tau, tau_raw, f_I)
+        e_x = -(x - x_d)
+        assert e_z == z - z_d and e_ydot == pytest.approx(0.01, abs=1e-15)
         assert f_I.tolist() == (-fi_before).tolist()
         saturated = np.abs(tau_raw) > tm
         assert flags == sum(1 << k for k in range(4) if saturated[k])

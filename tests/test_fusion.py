@@ -84,10 +84,10 @@ def test_distance_rate_is_minus_first_row_of_J1_with_roll_and_pitch():
     phi, theta, psi = 0.1, -0.2, 0.3
     v1 = np.array([0.4, -0.1, 0.2])
     J1 = fossen.J1(phi, theta, psi)   # eq. 2 (tests/test_dynamics.py checks it is ZYX Euler)
-    assert distance_rate(psi, phi, theta, v1) == pytest.approx(-(J1 @ v1)[0], abs=1e-15)
-    assert along_wall_rate(psi, phi, theta, v1) == pytest.approx((J1 @ v1)[1], abs=1e-15)
+    assert distance_rate(psi, phi, theta, tuple(v1)) == pytest.approx(-(J1 @ v1)[0], abs=1e-15)
+    assert along_wall_rate(psi, phi, theta, tuple(v1)) == pytest.approx((J1 @ v1)[1], abs=1e-15)
     # facing the wall and moving forward closes the distance
-    assert distance_rate(0.0, 0.0, 0.0, np.array([0.5, 0.0, 0.0])) == -0.5
+    assert distance_rate(0.0, 0.0, 0.0, (0.5, 0.0, 0.0)) == -0.5
 
 
 def _run(apply_at: float, capture: float, fix_t: float | None = None, t_end: float = 3.0):
