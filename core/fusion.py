@@ -52,7 +52,7 @@ import numpy as np
 from numba import njit
 
 from core.detect.config import DetectorConfig
-from core.fossen import SONAR_LEVER_ARM, J1_rows_nb, wrap
+from core.fossen import SONAR_LEVER_ARM, J1_rows_nb, wrap, wrap_nb
 from core.messages import AttitudeSample, DepthSample, DvlSample, GyroSample
 from core.validate import positive
 
@@ -209,6 +209,27 @@ def dead_reckoning_step(x: float, psi: float, xdot: float, r0: float, dt: float,
     psi1 = psi + 0.5 * dt * (r0 + r1)
     xdot1 = distance_rate(psi1, phi, theta, v1)
     return x + 0.5 * dt * (xdot + xdot1), psi1, xdot1
+
+
+@njit("UniTuple(float64, 5)(float64, float64, float64, float64, float64, float64, float64, "
+      "float64, UniTuple(float64, 3), UniTuple(float64, 3))", cache=True)
+def dead_reckoning_tick(x: float, psi: float, xdot: float, r0: float, dt: float, r1: float,
+                        phi: float, theta: float, v1, v_co) -> tuple:
+    """A tick of :meth:`WallEstimator.propagate`'s arithmetic in one compiled call: the step
+    (:func:`dead_reckoning_step`), then at the new yaw the along-wall speed of CO
+    (:func:`along_wall_rate` of ``v_co``, the estimate's ``ydot``) and the yaw wrapped
+    (:func:`core.fossen.wrap`).
+
+    Parameters as :func:`dead_reckoning_step`; ``v_co`` the DVL's body velocity of CO,
+    m/s (tuple of 3 floats).
+
+    Returns
+    -------
+    (x, psi, xdot, ydot, psi_wrapped) : floats
+        m, rad (unwrapped), m/s, m/s, rad in [-pi, pi).
+    """
+    x, psi, xdot = dead_reckoning_step(x, psi, xdot, r0, dt, r1, phi, theta, v1)
+    return x, psi, xdot, along_wall_rate(psi, phi, theta, v_co), wrap_nb(psi)
 
 
 def dead_reckoning_variance(fix_var: tuple[float, float], sigma_v: float, sigma_r: float,
@@ -447,7 +468,8 @@ class WallEstimator:
     # ---------------------------------------------------------------------- propagation
     def propagate(self, t: float) -> Estimate:
         """Advance the estimate to control time ``t`` (trapezoidal rule, paper II-B-2:
-        :func:`dead_reckoning_step`; its variance :func:`dead_reckoning_variance`).
+        :func:`dead_reckoning_step`, with the along-wall rate and the wrap in one compiled
+        call, :func:`dead_reckoning_tick`; its variance :func:`dead_reckoning_variance`).
 
         Parameters
         ----------
@@ -464,6 +486,7 @@ class WallEstimator:
             self._restamp_fix(t)
         inp, uvw, why = self._inputs(t)
         v1, r, phi, theta = inp
+        ydot = None
         if ticks and t == ticks[-1][0]:
             # same instant again (or a fix was just applied at t): keep the state, refresh
             # the inputs
@@ -471,7 +494,8 @@ class WallEstimator:
             xdot = distance_rate(psi, phi, theta, v1) if math.isfinite(x) else 0.0
         elif ticks and math.isfinite(ticks[-1][2]):
             t0, (_, r0, _, _), x0, psi0, xdot0 = ticks[-1]
-            x, psi, xdot = dead_reckoning_step(x0, psi0, xdot0, r0, t - t0, r, phi, theta, v1)
+            x, psi, xdot, ydot, psi_w = dead_reckoning_tick(x0, psi0, xdot0, r0, t - t0, r,
+                                                            phi, theta, v1, uvw)
         else:
             x, psi, xdot = math.nan, math.nan, 0.0
         ticks.append((t, inp, x, psi, xdot))
@@ -491,7 +515,9 @@ class WallEstimator:
                 status = f"last fix {age:.1f} s old"
             elif not math.isfinite(z):
                 status = "no depth yet"
-        if math.isfinite(psi):
+        if ydot is not None:   # the dead reckoning's tick (above) gave both
+            psi = psi_w   # integrated unwrapped
+        elif math.isfinite(psi):
             ydot = along_wall_rate(psi, phi, theta, uvw)
             psi = wrap(psi)  # integrated unwrapped
         else:

@@ -52,6 +52,9 @@ from collections import deque
 from dataclasses import dataclass
 from typing import Any, Callable
 
+import numpy as np
+from numba import njit
+
 from core.validate import ParameterError, bounded, number
 
 #: the axes, their error keys in the engine's ``errors`` and their setpoint keys
@@ -110,121 +113,182 @@ PAPER_BOUNDS: dict[str, Bounds] = {
 BAND_BOUNDS = PAPER_BOUNDS["paper-calm"]
 
 
-class _AxisStats:
-    """Running figures of one axis' error in one segment (O(1) memory, any length).
+# The running figures of a segment (O(1) memory, any length) are one array, ``_Segment.stats``,
+# shape (5, 12): a row per axis of AXES, then the segment's own (:func:`segment_update` takes
+# a tick's errors and thrust into it in one compiled call). An axis' row:
+_T0, _SETTLE_FROM, _DELTA, _BAND = 0, 1, 2, 3   # start (s), statistics from (s), step, band
+_N, _SUMSQ, _MAX = 4, 5, 6                      # ticks counted, sum of e^2, max |e|
+_PEAK = 7                                       # max sign(delta) e, past the new setpoint
+_T10, _T90 = 8, 9                               # first ticks 10 % / 90 % of the way (NaN: none)
+_INSIDE_FROM, _LAST_INSIDE = 10, 11             # start of the stretch inside the band (NaN: none),
+#                                                 the last tick inside it (1.0) or not (0.0)
+#: the segment's row (index 4): ticks, ticks with an axis saturated, then sum |tau| X, Y, Z, N
+_TICKS, _SAT_TICKS, _TAU_ABS = 0, 1, 2
+_SEG_ROW = len(AXES)
+
+
+@njit("void(float64[:, ::1], float64, optional(float64), optional(float64), optional(float64), "
+      "optional(float64), float64[::1], boolean)", cache=True)
+def segment_update(stats: np.ndarray, t: float, e_x, e_psi_deg, e_z, e_ydot, tau: np.ndarray,
+                   saturated: bool) -> None:
+    """Take one tick into a segment's running figures (module docstring), in place.
+
+    For each axis with an error this tick (not None, finite): the RMS and max count it from
+    the axis' ``settle_from`` (less 1 ns) on; the stretch inside the band starts (or ends)
+    here; for a step (``delta`` != 0) the peak past the new setpoint and the first ticks
+    10 % and 90 % of the way (``1 + e / delta``). Then the tick, its saturation and its
+    |tau| per axis.
 
     Parameters
     ----------
-    t0 : float
-        The segment's start, s.
-    settle_s : float
-        RMS and max count from ``t0 + settle_s``.
-    delta : float
-        The setpoint's change at the start (0: none), in the axis' units.
-    band : float
-        Settling band half-width, in the axis' units.
+    stats : ndarray, shape (5, 12)
+        ``_Segment.stats`` (the column layout above); updated.
+    t : float
+        The tick's time, s.
+    e_x, e_psi_deg, e_z, e_ydot : float or None
+        The engine's errors (m, deg, m, m/s; None: none this tick).
+    tau : ndarray, shape (4,)
+        The thrust sent, X, Y, Z (N), N (N m).
+    saturated : bool
+        An axis was clipped this tick.
     """
+    for k, e in enumerate((e_x, e_psi_deg, e_z, e_ydot)):
+        if e is None or not math.isfinite(e):
+            continue
+        s = stats[k]
+        a = abs(e)
+        if t >= s[_SETTLE_FROM] - 1e-9:
+            s[_N] += 1.0
+            s[_SUMSQ] += e * e
+            if a > s[_MAX]:
+                s[_MAX] = a
+        if a <= s[_BAND]:
+            if s[_LAST_INSIDE] == 0.0:
+                s[_INSIDE_FROM] = t
+            s[_LAST_INSIDE] = 1.0
+        else:
+            s[_LAST_INSIDE] = 0.0
+        delta = s[_DELTA]
+        if delta != 0.0:
+            v = math.copysign(1.0, delta) * e
+            if v > s[_PEAK]:   # max(peak, v), as Python's max keeps the first of equals
+                s[_PEAK] = v
+            p = 1.0 + e / delta   # the way from the old setpoint to the new
+            if math.isnan(s[_T10]) and p >= 0.1:
+                s[_T10] = t
+            if math.isnan(s[_T90]) and p >= 0.9:
+                s[_T90] = t
+    g = stats[_SEG_ROW]
+    g[_TICKS] += 1.0
+    for i in range(4):
+        g[_TAU_ABS + i] += abs(tau[i])
+    if saturated:
+        g[_SAT_TICKS] += 1.0
+
+
+def _none(v: float) -> float | None:
+    return None if math.isnan(v) else v
+
+
+def _axis_row(s: np.ndarray) -> dict:
+    """One axis' figures from its row of ``_Segment.stats`` (module docstring)."""
+    t0, n, delta, peak = float(s[_T0]), float(s[_N]), float(s[_DELTA]), float(s[_PEAK])
+    t10, t90 = _none(float(s[_T10])), _none(float(s[_T90]))
+    step = bool(delta)
+    return {
+        "rms": math.sqrt(float(s[_SUMSQ]) / n) if n else None,
+        "max": float(s[_MAX]) if n else None,
+        "settling_s": (float(s[_INSIDE_FROM]) - t0) if s[_LAST_INSIDE] else None,
+        "overshoot_pct": 100.0 * max(0.0, peak) / abs(delta) if step and (
+            t10 is not None or peak > 0.0) else None,
+        "rise_s": (t90 - t10) if step and t10 is not None and t90 is not None else None,
+        "band": float(s[_BAND]), "delta": delta if step else None,
+    }
+
+
+class _AxisStats:
+    """One axis' running figures as recordings made before 2026-12-24 hold them (a
+    ``_Segment``'s ``axes``), kept to read them: :meth:`_Segment.from_layout_before` turns
+    them into ``_Segment.stats``. (None: no such tick yet.)"""
 
     __slots__ = ("t0", "settle_from", "delta", "band", "n", "sumsq", "max", "peak", "t10",
                  "t90", "inside_from", "last_inside")
 
-    def __init__(self, t0: float, settle_s: float, delta: float, band: float) -> None:
-        self.t0, self.settle_from, self.delta, self.band = t0, t0 + settle_s, delta, band
-        self.n, self.sumsq, self.max = 0, 0.0, 0.0
-        self.peak = 0.0             # max sign(delta) e, past the new setpoint
-        self.t10 = self.t90 = None  # first ticks 10 % / 90 % of the way
-        self.inside_from = None     # start of the current stretch inside the band
-        self.last_inside = False
-
-    def add(self, t: float, e: float | None) -> None:
-        """Take one tick's error ``e`` (None or not finite: no error this tick)."""
-        if e is None:
-            return
-        e = float(e)
-        if not math.isfinite(e):
-            return
-        a = abs(e)
-        if t >= self.settle_from - 1e-9:
-            self.n += 1
-            self.sumsq += e * e
-            if a > self.max:   # (max(self.max, a), without the call: this runs 4 times a tick)
-                self.max = a
-        if a <= self.band:
-            if not self.last_inside:
-                self.inside_from = t
-            self.last_inside = True
-        else:
-            self.last_inside = False
-        if self.delta:
-            s = math.copysign(1.0, self.delta)
-            self.peak = max(self.peak, s * e)
-            p = 1.0 + e / self.delta   # the way from the old setpoint to the new
-            if self.t10 is None and p >= 0.1:
-                self.t10 = t
-            if self.t90 is None and p >= 0.9:
-                self.t90 = t
-
-    def row(self) -> dict:
-        step = bool(self.delta)
-        return {
-            "rms": math.sqrt(self.sumsq / self.n) if self.n else None,
-            "max": self.max if self.n else None,
-            "settling_s": (self.inside_from - self.t0) if self.last_inside else None,
-            "overshoot_pct": 100.0 * max(0.0, self.peak) / abs(self.delta) if step and (
-                self.t10 is not None or self.peak > 0.0) else None,
-            "rise_s": (self.t90 - self.t10) if step and self.t10 is not None and self.t90 is not None else None,
-            "band": self.band, "delta": self.delta if step else None,
-        }
-
 
 class _Segment:
-    """One segment's bookkeeping (see the module docstring)."""
+    """One segment's bookkeeping (see the module docstring): its running figures in one
+    array, ``stats`` (:func:`segment_update`)."""
 
     def __init__(self, n: int, t0: float, params: dict, deltas: dict, cause: str, settle_s: float,
                  bounds: dict, fixes_rejected: int) -> None:
         self.n, self.t0, self.t_last, self.params, self.cause = n, t0, t0, params, cause
         self.settle_s = settle_s
-        self.axes = {a: _AxisStats(t0, settle_s, deltas.get(a, 0.0),
-                                   max(SETTLING_FRACTION * abs(deltas.get(a, 0.0)), bounds[a]))
-                     for a in AXES}
-        self.ticks, self.sat_ticks = 0, 0
-        self.tau_abs = [0.0, 0.0, 0.0, 0.0]
+        stats = np.zeros((len(AXES) + 1, 12))
+        for k, a in enumerate(AXES):
+            delta = deltas.get(a, 0.0)
+            s = stats[k]
+            s[_T0], s[_SETTLE_FROM], s[_DELTA] = t0, t0 + settle_s, delta
+            s[_BAND] = max(SETTLING_FRACTION * abs(delta), bounds[a])
+            s[_T10] = s[_T90] = s[_INSIDE_FROM] = math.nan
+        self.stats = stats
         self.fixes0 = self.fixes1 = fixes_rejected
         self.end: float | None = None
 
+    @staticmethod
+    def from_layout_before(seg: "_Segment") -> "_Segment":
+        """A segment restored from a recording made before its figures were one array (its
+        ``axes`` of :class:`_AxisStats`, ``ticks``, ``sat_ticks``, ``tau_abs``): the same
+        figures in ``stats``, in place; a segment of today's layout as it is."""
+        d = seg.__dict__
+        if "stats" in d:
+            return seg
+        stats = np.zeros((len(AXES) + 1, 12))
+        for k, a in enumerate(AXES):
+            ax, s = d["axes"][a], stats[k]
+            for col, name in ((_T0, "t0"), (_SETTLE_FROM, "settle_from"), (_DELTA, "delta"),
+                              (_BAND, "band"), (_N, "n"), (_SUMSQ, "sumsq"), (_MAX, "max"),
+                              (_PEAK, "peak"), (_T10, "t10"), (_T90, "t90"),
+                              (_INSIDE_FROM, "inside_from")):
+                v = getattr(ax, name)
+                s[col] = math.nan if v is None else v
+            s[_LAST_INSIDE] = 1.0 if ax.last_inside else 0.0
+        g = stats[_SEG_ROW]
+        g[_TICKS], g[_SAT_TICKS] = d.pop("ticks"), d.pop("sat_ticks")
+        g[_TAU_ABS:_TAU_ABS + 4] = d.pop("tau_abs")
+        del d["axes"]
+        seg.stats = stats
+        return seg
+
     def add(self, t: float, errors: dict, tau: Any, saturated: Any, fixes_rejected: int) -> None:
-        """Take one tick (plain floats: this runs every tick): its errors (the engine's
+        """Take one tick (:func:`segment_update`, compiled): its errors (the engine's
         ``errors``), thrust X, Y, Z, N and saturation flags (arrays or sequences of 4)."""
         self.t_last = t
-        axes, get = self.axes, errors.get   # the axes of AXES and their ERROR_KEYS
-        axes["x"].add(t, get("e_x"))
-        axes["psi"].add(t, get("e_psi_deg"))
-        axes["z"].add(t, get("e_z"))
-        axes["ydot"].add(t, get("e_ydot"))
-        self.ticks += 1
-        ta = self.tau_abs
-        x, y, z, n = tau.tolist() if hasattr(tau, "tolist") else tau
-        ta[0] += abs(float(x))
-        ta[1] += abs(float(y))
-        ta[2] += abs(float(z))
-        ta[3] += abs(float(n))
-        if any(saturated.tolist() if hasattr(saturated, "tolist") else saturated):
-            self.sat_ticks += 1
+        get = errors.get   # the axes of AXES and their ERROR_KEYS
+        if type(tau) is not np.ndarray or tau.dtype != np.float64:
+            tau = np.array(tau, dtype=np.float64)
+        segment_update(self.stats, t, get("e_x"), get("e_psi_deg"), get("e_z"), get("e_ydot"),
+                       tau, any(saturated.tolist() if hasattr(saturated, "tolist") else saturated))
         self.fixes1 = fixes_rejected
 
+    def axis_row(self, axis: str) -> dict:
+        """One axis' figures (rms, max, settling_s, overshoot_pct, rise_s, band, delta)."""
+        return _axis_row(self.stats[AXES.index(axis)])
+
     def row(self, first: dict, tau_max: tuple) -> dict:
-        n = max(self.ticks, 1)
-        effort = [v / n for v in self.tau_abs]
+        g = self.stats[_SEG_ROW]
+        ticks = float(g[_TICKS])
+        n = max(ticks, 1.0)
+        effort = [float(v) / n for v in g[_TAU_ABS:_TAU_ABS + 4]]
         end = self.end if self.end is not None else self.t_last
         return {
             "n": self.n, "start_s": self.t0, "duration_s": end - self.t0, "open": self.end is None,
             "cause": self.cause, "settle_s": self.settle_s,
             "changes": {k: v for k, v in self.params.items()
                         if k in first and abs(v - first[k]) > _EPS},
-            "axes": {a: s.row() for a, s in self.axes.items()},
+            "axes": {a: _axis_row(self.stats[k]) for k, a in enumerate(AXES)},
             "effort": effort,
             "effort_pct": 100.0 * sum(e / m for e, m in zip(effort, tau_max)) / 4.0,
-            "saturation": self.sat_ticks / n if self.ticks else 0.0,
+            "saturation": float(g[_SAT_TICKS]) / n if ticks else 0.0,
             "fixes_rejected": self.fixes1 - self.fixes0,
         }
 
@@ -281,6 +345,8 @@ class TuningJournal:
         """Take back what :meth:`state` gave (the setpoint and gains are then compared by value)."""
         for k, v in state.items():
             setattr(self, k, v)
+        if self._seg is not None:   # (a recording made before the figures were one array)
+            self._seg = _Segment.from_layout_before(self._seg)
         self._objs = (None, None)
 
     # ------------------------------------------------------------------ per tick
@@ -386,7 +452,7 @@ class TuningJournal:
         return None
 
     def _step_result(self) -> dict:
-        r = self._seg.axes[STEP_KEYS[self.step["key"]]].row() if self._seg is not None else {}
+        r = self._seg.axis_row(STEP_KEYS[self.step["key"]]) if self._seg is not None else {}
         return {k: r.get(k) for k in ("rise_s", "overshoot_pct", "settling_s", "band")}
 
     def _abort(self, t: float, reason: str, operator_set: bool = False) -> dict | None:

@@ -238,3 +238,146 @@ def test_operator_change_during_a_step_aborts_it_and_starts_a_segment(lockstep):
     assert causes[:3] == ["start", "step x_d +0.4", "kx=0.9"]
     assert causes[3] == "step return x_d" and tun["segments"][-1]["open"]
     assert tun["segments"][-1]["changes"] == {"kx": 0.9}
+
+
+class _AxisRef:
+    """One axis' running figures as core/tuning.py kept them in Python before they were
+    one compiled array (issue 25): the reference the compiled update must equal to the bit,
+    and the layout (``_AxisStats``' slots) recordings made before hold."""
+
+    def __init__(self, t0, settle_s, delta, band):
+        self.t0, self.settle_from, self.delta, self.band = t0, t0 + settle_s, delta, band
+        self.n, self.sumsq, self.max, self.peak = 0, 0.0, 0.0, 0.0
+        self.t10 = self.t90 = self.inside_from = None
+        self.last_inside = False
+
+    def add(self, t, e):
+        if e is None or not np.isfinite(e):
+            return
+        e = float(e)
+        a = abs(e)
+        if t >= self.settle_from - 1e-9:
+            self.n += 1
+            self.sumsq += e * e
+            self.max = max(self.max, a)
+        if a <= self.band:
+            if not self.last_inside:
+                self.inside_from = t
+            self.last_inside = True
+        else:
+            self.last_inside = False
+        if self.delta:
+            self.peak = max(self.peak, float(np.copysign(1.0, self.delta)) * e)
+            p = 1.0 + e / self.delta
+            if self.t10 is None and p >= 0.1:
+                self.t10 = t
+            if self.t90 is None and p >= 0.9:
+                self.t90 = t
+
+    def row(self):
+        step = bool(self.delta)
+        return {"rms": float(np.sqrt(self.sumsq / self.n)) if self.n else None,
+                "max": self.max if self.n else None,
+                "settling_s": (self.inside_from - self.t0) if self.last_inside else None,
+                "overshoot_pct": 100.0 * max(0.0, self.peak) / abs(self.delta) if step and (
+                    self.t10 is not None or self.peak > 0.0) else None,
+                "rise_s": (self.t90 - self.t10) if step and self.t10 is not None
+                and self.t90 is not None else None,
+                "band": self.band, "delta": self.delta if step else None}
+
+
+def _random_ticks(rng, n, t0):
+    """n ticks of errors (some None, some NaN, a step's approach), thrust and saturation."""
+    for i in range(n):
+        t = t0 + 0.02 * (i + 1)
+        errors = {}
+        for a, k in ERROR_KEYS.items():
+            u = rng.uniform()
+            errors[k] = (None if u < 0.05 else float("nan") if u < 0.07
+                         else float(rng.normal(scale=0.1) - 0.5 * np.exp(-0.02 * i)))
+        tau = rng.normal(scale=20.0, size=4)
+        yield t, errors, tau, rng.uniform(size=4) < 0.05
+
+
+def test_segment_figures_equal_the_python_running_statistics_to_the_bit():
+    """A segment's figures, one compiled update a tick (issue 25), against the Python
+    running statistics they were before (the reference above): 3000 random ticks, a step on
+    two axes, errors missing or NaN now and then, the settle time crossed; every figure of
+    the row equal (==), and the effort and saturation share."""
+    from core.tuning import TuningJournal
+    from core.control import Gains, Setpoint
+    rng = np.random.default_rng(2512)
+    j = TuningJournal((40.0, 20.0, 40.0, 8.0), settle_s=5.0)
+    sp, g = Setpoint(), Gains()
+    j.on_tick(0.0, "SERVOING", sp, g, {}, np.zeros(4), np.zeros(4, bool), 0)
+    sp2 = sp.with_key("x_d", 3.0).with_key("psi_d_deg", 4.0)   # a step on x and psi
+    band = BAND_BOUNDS.by_axis()
+    deltas = {"x": 0.5, "psi": 4.0, "z": 0.0, "ydot": 0.0}
+    t_start = 0.02
+    ref = {a: _AxisRef(t_start, 5.0, deltas[a], max(SETTLING_FRACTION * abs(deltas[a]), band[a]))
+           for a in AXES}
+    tau_abs, ticks, sat_ticks = [0.0] * 4, 0, 0
+    first = True
+    for t, errors, tau, sat in _random_ticks(rng, 3000, 0.0):
+        j.on_tick(t, "SERVOING", sp2, g, errors, tau, sat, 0)
+        if first:   # the segment the step starts begins at its first tick
+            first = False
+            assert j._seg.t0 == t_start
+        for a in AXES:
+            ref[a].add(t, errors[ERROR_KEYS[a]])
+        ticks += 1
+        sat_ticks += bool(sat.any())
+        for k in range(4):
+            tau_abs[k] += abs(float(tau[k]))
+    row = j.telemetry()["segments"][-1]
+    assert row["axes"] == {a: ref[a].row() for a in AXES}
+    assert row["axes"]["x"]["rise_s"] is not None and row["axes"]["psi"]["overshoot_pct"] > 0
+    assert row["effort"] == [v / ticks for v in tau_abs]
+    assert row["saturation"] == sat_ticks / ticks
+
+
+def test_a_segment_recorded_in_the_layout_before_restores_and_goes_on_to_the_same_figures():
+    """A recording begun in mid-session before the segment's figures were one array holds
+    them as ``_AxisStats`` objects and the segment's ``ticks``, ``sat_ticks``, ``tau_abs``:
+    restored (core.engine.state's encoding, decoded), the journal turns them into its array
+    and, 500 ticks on, gives the figures the Python statistics give over all the ticks."""
+    from core.engine.state import decode, encode
+    from core.tuning import TuningJournal, _AxisStats, _Segment
+    from core.control import Gains, Setpoint
+    rng = np.random.default_rng(7)
+    sp, g = Setpoint(), Gains()
+    params = {**sp.as_dict(), **g.as_dict()}
+    band = BAND_BOUNDS.by_axis()
+    ref = {a: _AxisRef(10.0, 5.0, 0.0, band[a]) for a in AXES}
+    tau_abs, ticks, sat_ticks = [0.0] * 4, 0, 0
+    gen = _random_ticks(rng, 900, 10.0)
+
+    def take(t, errors, tau, sat):
+        nonlocal ticks, sat_ticks
+        for a in AXES:
+            ref[a].add(t, errors[ERROR_KEYS[a]])
+        ticks += 1
+        sat_ticks += bool(sat.any())
+        for k in range(4):
+            tau_abs[k] += abs(float(tau[k]))
+    for _ in range(400):
+        take(*next(gen))
+    old = object.__new__(_Segment)   # the layout before, as its recording holds it
+    axes = {}
+    for a in AXES:
+        ax = axes[a] = object.__new__(_AxisStats)
+        for k in _AxisStats.__slots__:
+            setattr(ax, k, getattr(ref[a], k))
+    old.__dict__.update(n=0, t0=10.0, t_last=18.0, params=params, cause="start", settle_s=5.0,
+                        axes=axes, ticks=ticks, sat_ticks=sat_ticks, tau_abs=list(tau_abs),
+                        fixes0=0, fixes1=0, end=None)
+    j = TuningJournal((40.0, 20.0, 40.0, 8.0), settle_s=5.0)
+    j.restore(decode(encode({"_seg": old, "_first": dict(params)})))
+    for t, errors, tau, sat in gen:
+        j.on_tick(t, "SERVOING", sp, g, errors, tau, sat, 0)
+        take(t, errors, tau, sat)
+    row = j.telemetry()["segments"][-1]
+    assert row["start_s"] == 10.0 and row["cause"] == "start"
+    assert row["axes"] == {a: ref[a].row() for a in AXES}
+    assert row["effort"] == [v / ticks for v in tau_abs]
+    assert row["saturation"] == sat_ticks / ticks
