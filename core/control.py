@@ -696,12 +696,39 @@ def integral_action(I: np.ndarray, fi: np.ndarray, sat: np.ndarray, errors: tupl
         fi[k] = ki[k] * I[k]
 
 
-@njit(cache=True)
+#: where each constant sits in the compiled tick's ``law`` array (:func:`law_constants`): the
+#: nominal model's M (6 x 6, row-major), Dl, Dq, W, B, r_g, r_b, tau_max; the gains' kinematic,
+#: dynamic and integral tuples; the sonar's lever arm x and eq. 7's approach bound
+_LAW_M, _LAW_DL, _LAW_DQ, _LAW_W, _LAW_B, _LAW_RG, _LAW_RB = 0, 36, 42, 48, 49, 50, 53
+_LAW_TAU_MAX, _LAW_KIN, _LAW_DYN, _LAW_KI, _LAW_LEVER, _LAW_VMAX, _LAW_N = 56, 60, 63, 67, 70, 71, 72
+
+
+def law_constants(model: NominalModel, gains: Gains, lever_x: float, v_max: float) -> np.ndarray:
+    """What :func:`control_tick` reads that does not change from tick to tick, as one array
+    (one argument to hand to the compiled tick, not a dozen): :attr:`NominalModel.terms`,
+    its tau_max, :attr:`Gains.kinematic`, :attr:`Gains.dynamic`, :attr:`Gains.integral`,
+    the sonar's x from CO (m) and eq. 7's approach bound (m/s, 0: unbounded), at the
+    offsets ``_LAW_*``. Shape (72,), the same floats."""
+    M, Dl, Dq, W, B, r_g, r_b = model.terms
+    law = np.concatenate((np.ravel(M), Dl, Dq, (W, B), r_g, r_b, model.tau_max, gains.kinematic,
+                          gains.dynamic, gains.integral, (lever_x, v_max))).astype(np.float64)
+    assert law.shape == (_LAW_N,)
+    return law
+
+
+#: the compiled tick's one signature (given: a caller's int converts, nothing compiles again
+#: in the control loop): the state and setpoint floats, the integrators' arrays, the law's
+#: constants, dt, the three arrays it writes
+_TICK_SIGNATURE = ("(" + ", ".join(["float64"] * 13) + ", float64[::1], float64[::1], "
+                   "boolean[::1], float64[::1], float64, float64[::1], float64[::1], "
+                   "float64[::1])")
+
+
+@njit(_TICK_SIGNATURE, cache=True)
 def control_tick(x: float, psi: float, z: float, phi: float, theta: float, u: float, v: float,
                  w: float, r: float, x_d: float, z_d: float, psi_d: float, ydot_d: float,
-                 I: np.ndarray, fi: np.ndarray, sat: np.ndarray, model: tuple, k_kin: tuple,
-                 k_dyn: tuple, k_i: tuple, tau_max: np.ndarray, lever_x: float, v_max: float,
-                 dt: float, tau: np.ndarray, tau_raw: np.ndarray, f_I: np.ndarray):
+                 I: np.ndarray, fi: np.ndarray, sat: np.ndarray, law: np.ndarray, dt: float,
+                 tau: np.ndarray, tau_raw: np.ndarray, f_I: np.ndarray):
     """One control tick's laws from the estimated state, in the order :meth:`WallFollower.step`
     applies them: the errors (the {I} distance and depth errors, the wrapped yaw error, the
     vehicle's along-wall speed error: :func:`core.fusion.along_wall_rate`), eq. 7, its rate,
@@ -721,16 +748,9 @@ def control_tick(x: float, psi: float, z: float, phi: float, theta: float, u: fl
     I, fi, sat : ndarray, shape (3,)
         The integrators' state (:func:`integral_action`), updated in place: ``sat`` takes
         this tick's saturation of X, Y, Z.
-    model : tuple
-        :attr:`NominalModel.terms`.
-    k_kin, k_dyn, k_i : tuple
-        :attr:`Gains.kinematic`, :attr:`Gains.dynamic`, :attr:`Gains.integral`.
-    tau_max : ndarray, shape (4,)
-        Actuator limits, N and N m.
-    lever_x : float
-        The sonar's x from CO, m.
-    v_max : float
-        Eq. 7's approach bound, m/s (0: unbounded).
+    law : ndarray, shape (72,)
+        :func:`law_constants`: the nominal model, its limits, the gains, the lever arm and
+        eq. 7's approach bound.
     dt : float
         Control period, s (0: the integrators hold).
     tau, tau_raw : ndarray, shape (4,)
@@ -751,6 +771,13 @@ def control_tick(x: float, psi: float, z: float, phi: float, theta: float, u: fl
     nu_d, nu_d_dot : tuple of 4 floats
         Desired (u, v, w, r) at CO and their rates.
     """
+    model = (law[_LAW_M:_LAW_DL].reshape((6, 6)), law[_LAW_DL:_LAW_DQ], law[_LAW_DQ:_LAW_W],
+             law[_LAW_W], law[_LAW_B], law[_LAW_RG:_LAW_RB], law[_LAW_RB:_LAW_TAU_MAX])
+    tau_max = law[_LAW_TAU_MAX:_LAW_KIN]
+    k_kin = (law[_LAW_KIN], law[_LAW_KIN + 1], law[_LAW_KIN + 2])
+    k_dyn = (law[_LAW_DYN], law[_LAW_DYN + 1], law[_LAW_DYN + 2], law[_LAW_DYN + 3])
+    k_i = (law[_LAW_KI], law[_LAW_KI + 1], law[_LAW_KI + 2])
+    lever_x, v_max = law[_LAW_LEVER], law[_LAW_VMAX]
     e_x = -(x - x_d)                                # {I} coordinate error (X_I = -x)
     e_z = z - z_d
     e_psi = wrap_nb(psi - psi_d)
@@ -925,7 +952,9 @@ class WallFollower:
         self._I = np.zeros(3)                # integrals of e_x (m s), e_ydot (m), e_z (m s)
         self._fi = np.zeros(3)               # ki * I, N: the force added is -J1^T of it, at CO
         self._sat = np.zeros(3, np.bool_)    # X, Y, Z saturated on the last tick
-        self._k: tuple = (None, None)        # (the Gains, their (kinematic, dynamic, integral))
+        # (the Gains, their (kinematic, dynamic, integral); the model, the approach bound and
+        # the compiled tick's law_constants of them): kept while the same objects are in force
+        self._k: tuple = (None, None, None, None, None)
         #: eq. 7's speed towards or away from the wall at most, m/s (0: unbounded;
         #: :func:`approach_saturated`); the engine sets it from EngineConfig.approach_speed_mps
         self.approach_speed_mps = 0.0
@@ -996,7 +1025,7 @@ class WallFollower:
         the same Gains object is (a change replaces it)."""
         g, k = self._gains, self._k
         if k[0] is not g:
-            k = self._k = (g, (g.kinematic, g.dynamic, g.integral))
+            k = self._k = (g, (g.kinematic, g.dynamic, g.integral), None, None, None)
         return k[1]
 
     def integrate(self, errors: tuple, dt: float, axes: tuple = (True, True, True)) -> None:
@@ -1043,18 +1072,18 @@ class WallFollower:
         this tick only (the engine's hold-off distance, WALL END's along-wall speed, 0 for
         TOO NEAR; each within :data:`SETPOINT_BOUNDS` by its making: not checked again),
         m, m, m/s. Other parameters as :meth:`step`."""
-        sp, model = self._setpoint, self._model
-        k_kin, k_dyn, k_i = self._gain_tuples()
+        sp = self._setpoint
+        k, g, m, v_max = self._k, self._gains, self._model, self.approach_speed_mps
+        if k[0] is not g or k[2] is not m or k[3] != v_max:   # a change replaces them
+            k = self._k = (g, (g.kinematic, g.dynamic, g.integral), m, v_max,
+                           law_constants(m, g, self.lever_arm[0], float(v_max)))
         tau, tau_raw, f_I = _empty(4), _empty(4), _empty(3)
         # the errors, eq. 7, its rate, eq. 8 with the integral force, saturation, then the
         # integrators (compiled: control_tick; the saturation flags one of SATURATION_FLAGS)
         flags, e_x, e_psi, e_z, e_ydot, nu_d, nu_d_dot = control_tick(
-            float(x), float(psi), float(z), float(phi), float(theta), float(u), float(v),
-            float(w), float(r), sp.x_d if x_d is None else float(x_d),
-            sp.z_d if z_d is None else float(z_d), sp.psi_d,
-            sp.ydot_d if ydot_d is None else float(ydot_d), self._I, self._fi, self._sat,
-            model.terms, k_kin, k_dyn, k_i, model.tau_max, self.lever_arm[0],
-            float(self.approach_speed_mps), float(dt), tau, tau_raw, f_I)
+            x, psi, z, phi, theta, u, v, w, r, sp.x_d if x_d is None else x_d,
+            sp.z_d if z_d is None else z_d, sp.psi_d, sp.ydot_d if ydot_d is None else ydot_d,
+            self._I, self._fi, self._sat, k[4], dt, tau, tau_raw, f_I)
         return (tau, tau_raw, SATURATION_FLAGS[flags], nu_d, nu_d_dot, e_x, e_psi, e_z, e_ydot,
                 f_I)
 

@@ -125,6 +125,7 @@ _INSIDE_FROM, _LAST_INSIDE = 10, 11             # start of the stretch inside th
 #: the segment's row (index 4): ticks, ticks with an axis saturated, then sum |tau| X, Y, Z, N
 _TICKS, _SAT_TICKS, _TAU_ABS = 0, 1, 2
 _SEG_ROW = len(AXES)
+_F8 = np.dtype(np.float64)
 
 
 @njit("void(float64[:, ::1], float64, optional(float64), optional(float64), optional(float64), "
@@ -264,8 +265,8 @@ class _Segment:
         ``errors``), thrust X, Y, Z, N and saturation flags (arrays or sequences of 4)."""
         self.t_last = t
         get = errors.get   # the axes of AXES and their ERROR_KEYS
-        if type(tau) is not np.ndarray or tau.dtype != np.float64:
-            tau = np.array(tau, dtype=np.float64)
+        if type(tau) is not np.ndarray or tau.dtype is not _F8:   # (a sequence of 4)
+            tau = np.ascontiguousarray(tau, dtype=np.float64)
         segment_update(self.stats, t, get("e_x"), get("e_psi_deg"), get("e_z"), get("e_ydot"),
                        tau, any(saturated.tolist() if hasattr(saturated, "tolist") else saturated))
         self.fixes1 = fixes_rejected

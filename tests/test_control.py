@@ -414,7 +414,8 @@ def test_compiled_laws_equal_their_numpy_form_to_the_bit():
     before replay exactly. (A plain float sum of the 6 x 6 products would differ in the
     last bit in about two cases of three: bench/bench_gemv_exact.py.)"""
     from core.actuator_monitor import surge_model_force
-    from core.control import SATURATION_FLAGS, _J1T_times, control_tick, integral_force_at_co
+    from core.control import (SATURATION_FLAGS, _J1T_times, control_tick, integral_force_at_co,
+                              law_constants)
     from core.fossen import J1_of, J1_rows_nb, restoring_forces
     rng = np.random.default_rng(2512)
     base = NominalModel.from_params()
@@ -467,8 +468,7 @@ def test_compiled_laws_equal_their_numpy_form_to_the_bit():
         tau, tau_raw, f_used = np.empty(4), np.empty(4), np.empty(3)
         flags, e_x_op, e_psi_t, e_z_t, e_ydot, nd, ndd = control_tick(
             x, psi, z, phi, theta, u, v, w, r, x_d, z_d, psi_d, ydot_d, I, fi, sat_state,
-            model.terms, g.kinematic, g.dynamic, g.integral, model.tau_max, l, 0.0, 0.0,
-            tau, tau_raw, f_used)
+            law_constants(model, g, l, 0.0), 0.0, tau, tau_raw, f_used)
         assert (e_x_op, e_psi_t, e_z_t) == (x - x_d, e_psi, e_z)
         assert e_ydot == float(R[1] @ np.array([u, v, w])) - ydot_d   # eq. 2's row, CO's
         sat = SATURATION_FLAGS[flags]
@@ -514,7 +514,7 @@ def test_compiled_integrators_equal_their_python_form_to_the_bit_over_a_run_of_t
     third of the runs, every axis' clamp reached: integrals and forces equal the Python
     integrators' after every tick, and the whole tick's command carries the force of the
     ticks before."""
-    from core.control import control_tick, integral_action
+    from core.control import control_tick, integral_action, law_constants
     rng = np.random.default_rng(2525)
     model = NominalModel.from_params()
     tm = model.tau_max
@@ -542,8 +542,8 @@ def test_compiled_integrators_equal_their_python_form_to_the_bit_over_a_run_of_t
         tau, tau_raw, f_I = np.empty(4), np.empty(4), np.empty(3)
         flags, _, _, e_z, e_ydot, _, _ = control_tick(
             x, psi, z, 0.0, 0.0, 0.035 * math.sin(psi), 0.035 * math.cos(psi), 0.0, 0.0, x_d,
-            z_d, 0.09, 0.025, I, fi, sat, model.terms, g.kinematic, g.dynamic, g.integral, tm,
-            0.35, 0.0, 0.02, tau, tau_raw, f_I)
+            z_d, 0.09, 0.025, I, fi, sat, law_constants(model, g, 0.35, 0.0), 0.02, tau,
+            tau_raw, f_I)
         e_x = -(x - x_d)
         assert e_z == z - z_d and e_ydot == pytest.approx(0.01, abs=1e-15)
         assert f_I.tolist() == (-fi_before).tolist()
@@ -611,10 +611,11 @@ def test_saturation_flags_name_the_clipped_axes_and_cannot_be_changed():
 
 
 def test_warm_loads_the_compiled_law_and_leaves_the_integrators_alone():
-    """In a fresh process (kernels are per process): a WallFollower built has not loaded
-    ``control_tick`` (its first tick following the wall would, ~20 ms mid-trial); ``warm()``,
-    which a real-time loop calls before its first tick, loads it and ``integral_action``, and the
-    follower's integrators, saturation and setpoint are as before (its next tick the same)."""
+    """In a fresh process (kernels are per process): ``control_tick``, whose one signature is
+    given, is loaded when core.control is imported; a WallFollower built has not loaded
+    ``integral_action`` (station keeping's first tick would, mid-trial); ``warm()``, which a
+    real-time loop calls before its first tick, loads it, and the follower's integrators,
+    saturation and setpoint are as before (its next tick the same)."""
     import json
     import os
     import subprocess
@@ -628,16 +629,16 @@ def test_warm_loads_the_compiled_law_and_leaves_the_integrators_alone():
         f = c.WallFollower(c.NominalModel.from_params())
         f.restore({"_I": [0.15, 0.05, -0.1], "_fi": np.array([1.0, 2.0, 3.0]),
                    "_sat": [True, False, True]})
-        before = (bool(c.control_tick.overloads), f.state())
+        before = (bool(c.control_tick.overloads), bool(c.integral_action.overloads), f.state())
         f.warm()
         after = f.state()
-        same = all(np.array_equal(np.asarray(before[1][k]), np.asarray(after[k])) for k in after)
-        print(json.dumps([before[0], bool(c.control_tick.overloads),
-                          bool(c.integral_action.overloads), same, after["_I"]]))
+        same = all(np.array_equal(np.asarray(before[2][k]), np.asarray(after[k])) for k in after)
+        print(json.dumps([before[0], before[1], bool(c.integral_action.overloads), same,
+                          after["_I"]]))
     """
     env = dict(os.environ, PYTHONPATH=str(root))
     out = subprocess.run([sys.executable, "-c", code], cwd=root, env=env, capture_output=True,
                          text=True, timeout=120)
-    built, warmed, integral, same, I = json.loads(out.stdout.strip().splitlines()[-1])
-    assert not built and warmed and integral
+    at_import, integral_before, integral, same, I = json.loads(out.stdout.strip().splitlines()[-1])
+    assert at_import and not integral_before and integral
     assert same and I == [0.15, 0.05, -0.1]
