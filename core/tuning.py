@@ -260,17 +260,6 @@ class _Segment:
         seg.stats = stats
         return seg
 
-    def add(self, t: float, errors: dict, tau: Any, saturated: Any, fixes_rejected: int) -> None:
-        """Take one tick (:func:`segment_update`, compiled): its errors (the engine's
-        ``errors``), thrust X, Y, Z, N and saturation flags (arrays or sequences of 4)."""
-        self.t_last = t
-        get = errors.get   # the axes of AXES and their ERROR_KEYS
-        if type(tau) is not np.ndarray or tau.dtype is not _F8:   # (a sequence of 4)
-            tau = np.ascontiguousarray(tau, dtype=np.float64)
-        segment_update(self.stats, t, get("e_x"), get("e_psi_deg"), get("e_z"), get("e_ydot"),
-                       tau, any(saturated.tolist() if hasattr(saturated, "tolist") else saturated))
-        self.fixes1 = fixes_rejected
-
     def axis_row(self, axis: str) -> dict:
         """One axis' figures (rms, max, settling_s, overshoot_pct, rise_s, band, delta)."""
         return _axis_row(self.stats[AXES.index(axis)])
@@ -362,7 +351,16 @@ class TuningJournal:
             if self._seg is None or any(abs(v - self._seg.params.get(k, math.inf)) > _EPS
                                         for k, v in params.items()):
                 self._new_segment(t, params, fixes_rejected)
-        self._seg.add(t, errors, tau, saturated, fixes_rejected)
+        # the tick into the segment (:func:`segment_update`, compiled): its errors (the axes
+        # of AXES by their ERROR_KEYS), thrust X, Y, Z, N and saturation flags (arrays or
+        # sequences of 4)
+        seg, get = self._seg, errors.get
+        seg.t_last = t
+        if type(tau) is not np.ndarray or tau.dtype is not _F8:   # (a sequence of 4)
+            tau = np.ascontiguousarray(tau, dtype=np.float64)
+        segment_update(seg.stats, t, get("e_x"), get("e_psi_deg"), get("e_z"), get("e_ydot"),
+                       tau, any(saturated.tolist() if hasattr(saturated, "tolist") else saturated))
+        seg.fixes1 = fixes_rejected
         cmd = self._watch_step(t, mode) if self.step.get("state") == "holding" else None
         if self._command is not None:   # an abort's return, made when a segment began
             cmd, self._command = cmd or self._command, None

@@ -19,9 +19,9 @@ from core.engine.telemetry import _finite
 CONTROL_LAWS = {
     Mode.DISARMED: "_law_zero",
     Mode.SEARCHING: "_law_search",       # station keeping: depth held, no wall terms
-    Mode.SERVOING: "_law_follow",        # eqs. 7-8
+    Mode.SERVOING: "_follow",            # eqs. 7-8
     Mode.WALL_END: "_law_wall_end",      # eqs. 7-8, ydot_d WALL END's speed
-    Mode.CORNER: "_law_follow",          # eqs. 7-8 on the re-referenced wall
+    Mode.CORNER: "_follow",              # eqs. 7-8 on the re-referenced wall
     Mode.TOO_NEAR: "_law_too_near",      # eqs. 7-8, ydot_d 0 (evasion / dead reckoning)
     Mode.LOST_WALL: "_law_hold_off",     # eqs. 7-8 on dead reckoning
     Mode.FAILSAFE: "_law_failsafe",      # zero, or the lost-wall hold-off
@@ -66,10 +66,6 @@ class ControlLaws:
         """LOST WALL: the last known wall held on dead reckoning (:meth:`_hold_off`)."""
         return self._hold_off(est)
 
-    def _law_follow(self, est: Estimate) -> np.ndarray:
-        """SERVOING, CORNER: eqs. 7-8 on the estimate (:meth:`_follow`)."""
-        return self._follow(est)
-
     def _law_wall_end(self, est: Estimate) -> np.ndarray:
         """WALL END: eqs. 7-8 with WALL END's along-wall speed (core.engine.perception)."""
         return self._follow(est, ydot_d=self._wall_end_speed())
@@ -96,18 +92,19 @@ class ControlLaws:
 
     def _follow(self, est: Estimate, x_d: float | None = None, z_d: float | None = None,
                 ydot_d: float | None = None) -> np.ndarray:
-        """Eqs. 7-8 with their integral action (:class:`core.control.WallFollower`) on the
-        estimate, the setpoint's x_d, z_d, ydot_d replaced by those given for this tick only;
-        sets the tick's raw thrust, saturation, integral force and errors (``e_x`` against
-        the operator's x_d). Returns tau (4,)."""
+        """SERVOING and CORNER's law (called with the estimate alone), and the other wall
+        modes': eqs. 7-8 with their integral action (:class:`core.control.WallFollower`) on
+        the estimate, the setpoint's x_d, z_d, ydot_d replaced by those given for this tick
+        only; sets the tick's raw thrust, saturation, integral force and errors (``e_x``
+        against the operator's x_d). Returns tau (4,)."""
         f = self.follower
-        tau, self.tau_raw, self.saturated, _, _, _, e_psi, e_z, e_ydot, self.tau_i = f.tick(
+        tau, self.tau_raw, self.saturated, _, _, e_x, e_psi, e_z, e_ydot, self.tau_i = f.tick(
             est.x, est.psi, est.z, est.phi, est.theta, est.u, est.v, est.w, est.r,
             self.config.period_s, x_d, z_d, ydot_d)
         sp = f.setpoint
         self.ydot_d_in_force = sp.ydot_d if ydot_d is None else float(ydot_d)
-        self.errors = {"e_x": float(est.x - sp.x_d), "e_psi_deg": math.degrees(e_psi),
-                       "e_z": e_z, "e_ydot": e_ydot}
+        self.errors = {"e_x": e_x if x_d is None else float(est.x - sp.x_d),   # (x - x_d)
+                       "e_psi_deg": math.degrees(e_psi), "e_z": e_z, "e_ydot": e_ydot}
         return tau
 
     def _hold_off(self, est: Estimate, z_d: float | None = None) -> np.ndarray:
