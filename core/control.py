@@ -1043,15 +1043,17 @@ class WallFollower:
         sat[0], sat[1], sat[2] = bool(saturated[0]), bool(saturated[1]), bool(saturated[2])
 
     def warm(self) -> None:
-        """Load the compiled law (:func:`control_tick`, :func:`integral_action`, and station
-        keeping's :func:`kinematic_control`, :func:`dynamic_control`,
-        :func:`integral_force_at_co`, :func:`saturate`) from numba's cache, compiling it if none
-        is cached: one tick and one integration of a throwaway follower with this one's model,
-        gains and setpoint (this one's integrators untouched), and one call of each law.
+        """Load the compiled laws called with signatures of their first call
+        (:func:`integral_action`, and station keeping's :func:`kinematic_control`,
+        :func:`dynamic_control`, :func:`integral_force_at_co`, :func:`saturate`) from numba's
+        cache, compiling them if none is cached: one tick and one integration of a throwaway
+        follower with this one's model, gains and setpoint (this one's integrators untouched),
+        and one call of each law. (:func:`control_tick`, whose one signature is given, loads
+        when this module is imported.)
 
         A real-time loop calls it before its first tick (:func:`core.clock.run_realtime`):
-        otherwise the first tick that follows the wall loads ``control_tick`` (~20 ms CPU, a
-        whole 50 Hz period) mid-trial. A lockstep run leaves it to that first tick.
+        otherwise the first tick of station keeping loads them (~20 ms CPU, a whole 50 Hz
+        period) mid-trial. A lockstep run leaves it to that first tick.
         """
         f = WallFollower(self._model, self._gains, self._setpoint, self.lever_arm)
         f.tick(self._setpoint.x_d, 0.0, self._setpoint.z_d, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.02)
