@@ -49,9 +49,10 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
+from numba import njit
 
 from core.detect.config import DetectorConfig
-from core.fossen import SONAR_LEVER_ARM, J1_rows, wrap
+from core.fossen import SONAR_LEVER_ARM, J1_rows_nb, wrap, wrap_nb
 from core.messages import AttitudeSample, DepthSample, DvlSample, GyroSample
 from core.validate import positive
 
@@ -125,7 +126,13 @@ class Estimate:
     dead_reckoning: bool = False
 
 
-def distance_rate(psi: float, phi: float, theta: float, v1: np.ndarray) -> float:
+#: the compiled rates' one signature: (psi, phi, theta, v1) floats and a tuple of 3 floats
+#: (given, so that a caller's int or numpy float converts, never compiles again mid-loop)
+_RATE_SIGNATURE = "float64(float64, float64, float64, UniTuple(float64, 3))"
+
+
+@njit(_RATE_SIGNATURE, cache=True)
+def distance_rate(psi: float, phi: float, theta: float, v1: tuple) -> float:
     """Rate of change of the wall distance, ``dx/dt = -J1^1(eta2) v1`` (paper eq. 2 and the
     x-dot relation of II-B-2, sign flipped because x here is a distance and {I}'s x axis
     points into the wall).
@@ -134,7 +141,7 @@ def distance_rate(psi: float, phi: float, theta: float, v1: np.ndarray) -> float
     ----------
     psi, phi, theta : float
         Wall-relative yaw, roll, pitch, rad.
-    v1 : sequence of 3 floats
+    v1 : tuple of 3 floats
         Body velocity of the sonar point (u, v, w), m/s.
 
     Returns
@@ -144,24 +151,30 @@ def distance_rate(psi: float, phi: float, theta: float, v1: np.ndarray) -> float
     Notes
     -----
     Plain floats summed in index order, as numpy's dot of a row with ``v1`` sums them (the
-    same to the bit; this runs several times a tick).
+    same to the bit). Compiled (numba, cached: the dead reckoning's step and the control
+    law call it compiled, once a tick each); J1 is eq. 2's formula compiled
+    (:func:`core.fossen.J1_rows_nb`).
     """
-    J = J1_rows(phi, theta, psi)[0]
+    J = J1_rows_nb(phi, theta, psi)[0]
     u, v, w = v1
     return -float(J[0] * u + J[1] * v + J[2] * w)
 
 
-def along_wall_rate(psi: float, phi: float, theta: float, v1: np.ndarray) -> float:
+@njit(_RATE_SIGNATURE, cache=True)
+def along_wall_rate(psi: float, phi: float, theta: float, v1: tuple) -> float:
     """Velocity along the wall, ``ydot = J1^2(eta2) v1`` (second row of paper eq. 2).
 
     Parameters as :func:`distance_rate` (``v1`` the velocity of the point whose speed along
-    the wall is wanted: the estimate's ``ydot`` is CO's); returns m/s.
+    the wall is wanted: the estimate's ``ydot`` is CO's); returns m/s. Compiled, as
+    :func:`distance_rate`.
     """
-    J = J1_rows(phi, theta, psi)[1]
+    J = J1_rows_nb(phi, theta, psi)[1]
     u, v, w = v1
     return float(J[0] * u + J[1] * v + J[2] * w)
 
 
+@njit("UniTuple(float64, 3)(float64, float64, float64, float64, float64, float64, float64, "
+      "float64, UniTuple(float64, 3))", cache=True)
 def dead_reckoning_step(x: float, psi: float, xdot: float, r0: float, dt: float, r1: float,
                         phi: float, theta: float, v1) -> tuple[float, float, float]:
     """One tick of the dead reckoning: the paper's fusion sums (II-B-2) on eq. 2,
@@ -179,17 +192,44 @@ def dead_reckoning_step(x: float, psi: float, xdot: float, r0: float, dt: float,
         Time since the previous tick, s.
     r1, phi, theta : float
         This tick's yaw rate (rad/s), roll and pitch (rad).
-    v1 : sequence of 3 floats
+    v1 : tuple of 3 floats
         This tick's body velocity of the sonar point, m/s.
 
     Returns
     -------
     (x, psi, xdot) : floats
         This tick's distance (m), yaw (rad, unwrapped) and distance rate (m/s).
+
+    Notes
+    -----
+    Compiled (numba, cached) with the rate: one call a tick. Plain floats, the same
+    operations in the same order as the Python they were (the same bits: bench/bench_fusion.py
+    replays a run's calls against the tree before).
     """
     psi1 = psi + 0.5 * dt * (r0 + r1)
     xdot1 = distance_rate(psi1, phi, theta, v1)
     return x + 0.5 * dt * (xdot + xdot1), psi1, xdot1
+
+
+@njit("UniTuple(float64, 5)(float64, float64, float64, float64, float64, float64, float64, "
+      "float64, UniTuple(float64, 3), UniTuple(float64, 3))", cache=True)
+def dead_reckoning_tick(x: float, psi: float, xdot: float, r0: float, dt: float, r1: float,
+                        phi: float, theta: float, v1, v_co) -> tuple:
+    """A tick of :meth:`WallEstimator.propagate`'s arithmetic in one compiled call: the step
+    (:func:`dead_reckoning_step`), then at the new yaw the along-wall speed of CO
+    (:func:`along_wall_rate` of ``v_co``, the estimate's ``ydot``) and the yaw wrapped
+    (:func:`core.fossen.wrap`).
+
+    Parameters as :func:`dead_reckoning_step`; ``v_co`` the DVL's body velocity of CO,
+    m/s (tuple of 3 floats).
+
+    Returns
+    -------
+    (x, psi, xdot, ydot, psi_wrapped) : floats
+        m, rad (unwrapped), m/s, m/s, rad in [-pi, pi).
+    """
+    x, psi, xdot = dead_reckoning_step(x, psi, xdot, r0, dt, r1, phi, theta, v1)
+    return x, psi, xdot, along_wall_rate(psi, phi, theta, v_co), wrap_nb(psi)
 
 
 def dead_reckoning_variance(fix_var: tuple[float, float], sigma_v: float, sigma_r: float,
@@ -428,7 +468,8 @@ class WallEstimator:
     # ---------------------------------------------------------------------- propagation
     def propagate(self, t: float) -> Estimate:
         """Advance the estimate to control time ``t`` (trapezoidal rule, paper II-B-2:
-        :func:`dead_reckoning_step`; its variance :func:`dead_reckoning_variance`).
+        :func:`dead_reckoning_step`, with the along-wall rate and the wrap in one compiled
+        call, :func:`dead_reckoning_tick`; its variance :func:`dead_reckoning_variance`).
 
         Parameters
         ----------
@@ -445,6 +486,7 @@ class WallEstimator:
             self._restamp_fix(t)
         inp, uvw, why = self._inputs(t)
         v1, r, phi, theta = inp
+        ydot = None
         if ticks and t == ticks[-1][0]:
             # same instant again (or a fix was just applied at t): keep the state, refresh
             # the inputs
@@ -452,7 +494,8 @@ class WallEstimator:
             xdot = distance_rate(psi, phi, theta, v1) if math.isfinite(x) else 0.0
         elif ticks and math.isfinite(ticks[-1][2]):
             t0, (_, r0, _, _), x0, psi0, xdot0 = ticks[-1]
-            x, psi, xdot = dead_reckoning_step(x0, psi0, xdot0, r0, t - t0, r, phi, theta, v1)
+            x, psi, xdot, ydot, psi_w = dead_reckoning_tick(x0, psi0, xdot0, r0, t - t0, r,
+                                                            phi, theta, v1, uvw)
         else:
             x, psi, xdot = math.nan, math.nan, 0.0
         ticks.append((t, inp, x, psi, xdot))
@@ -472,7 +515,9 @@ class WallEstimator:
                 status = f"last fix {age:.1f} s old"
             elif not math.isfinite(z):
                 status = "no depth yet"
-        if math.isfinite(psi):
+        if ydot is not None:   # the dead reckoning's tick (above) gave both
+            psi = psi_w   # integrated unwrapped
+        elif math.isfinite(psi):
             ydot = along_wall_rate(psi, phi, theta, uvw)
             psi = wrap(psi)  # integrated unwrapped
         else:
