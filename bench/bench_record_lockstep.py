@@ -1,6 +1,6 @@
 """What ``--record`` costs a lockstep run (``sonarservo run paper-calm --record x.mcap``).
 
-    .venv/bin/python bench/bench_record_lockstep.py [--repeats 5] [--duration 30]
+    .venv/bin/python bench/bench_record_lockstep.py [--repeats 5] [--duration 30] [--compare-tree DIR]
 
 Pairs of :func:`sim.experiments.run.run_scenario` runs of paper-calm in one process, unrecorded
 and recorded, alternated (off/on, on/off, ...) so that machine load hits both alike. Per run:
@@ -11,18 +11,34 @@ hand-over included), and for a recorded run the CPU time of the recorder's child
 ratios recorded / unrecorded, and the median of the paired ratios. On this 2-core machine the
 child runs beside the loop only when a core is free: under other load the wall ratio shows
 the load, the loop-CPU ratio what recording costs the loop itself.
+
+``--split`` adds a third run to each pair, recorded with the loop's hand-over left out (each
+batch dropped instead of pickled and written, every frame given a place: the child starts and
+then idles), so that what the loop pays for its own hooks (the tap, the items kept, the tick
+and fix records) shows apart from what it pays for the hand-over and for the child writing
+beside it.
+
+``--compare-tree DIR`` runs the pairs in fresh processes, one pair at a time, this tree's and
+DIR's (another checkout: its ``core`` and ``sim``, this script) alternated, so that both see
+the same minutes; reported per tree as above, and the median of this tree's paired loop ratio
+over DIR's taken in the same round.
 """
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import statistics
+import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+_ROOT = str(Path(__file__).resolve().parents[1])
+if "--root" in sys.argv:   # another tree's core and sim (--compare-tree's runs)
+    _ROOT = str(Path(sys.argv[sys.argv.index("--root") + 1]).resolve())
+sys.path.insert(0, _ROOT)
 
 import core.recording.process as P  # noqa: E402
 from sim.experiments.run import run_scenario  # noqa: E402
@@ -95,7 +111,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--duration", type=float, default=30.0, help="simulated s per run")
     ap.add_argument("--seed", type=int, default=3)
     ap.add_argument("--messages", action="store_true", help="also what writing costs per topic")
+    ap.add_argument("--split", action="store_true", help="also runs recorded without the hand-over")
+    ap.add_argument("--compare-tree", metavar="DIR", help="also DIR's tree, pairs alternated in fresh processes")
+    ap.add_argument("--root", metavar="DIR", help=argparse.SUPPRESS)
+    ap.add_argument("--json", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
+    if args.compare_tree:
+        return compare(args)
     if args.messages:
         messages(load_scenario("paper-calm"), args.seed)
     if args.repeats < 1:
@@ -107,36 +129,102 @@ def main(argv: list[str] | None = None) -> int:
         init(self, *a, **kw)
         made.append(self)
     P.ProcessRecorder.__init__ = keep
+    assert os.path.realpath(P.__file__).startswith(os.path.realpath(_ROOT)), P.__file__
     sc = load_scenario("paper-calm")
     path = os.path.join(tempfile.mkdtemp(prefix="bench-record-"), "run.mcap")
     run_scenario(sc, args.seed, 2.0, keep_series=False, record=path)   # warm-up
-    res: dict[str, list] = {"off": [], "on": []}
+    modes = ("off", "hooks", "on") if args.split else ("off", "on")
+    size = 0
+    res: dict[str, list] = {m: [] for m in modes}
     for r in range(args.repeats):
-        for mode in (("off", "on") if r % 2 == 0 else ("on", "off")):
-            w0, c0 = time.perf_counter(), time.thread_time()
-            run_scenario(sc, args.seed, args.duration, keep_series=False,
-                         record=path if mode == "on" else None)
-            wall, cpu = time.perf_counter() - w0, time.thread_time() - c0
-            child = made[-1].child_cpu_s if mode == "on" else 0.0
+        for mode in (modes if r % 2 == 0 else modes[::-1]):
+            undo = _without_hand_over() if mode == "hooks" else (lambda: None)
+            try:
+                w0, c0 = time.perf_counter(), time.thread_time()
+                run_scenario(sc, args.seed, args.duration, keep_series=False,
+                             record=path if mode != "off" else None)
+                wall, cpu = time.perf_counter() - w0, time.thread_time() - c0
+            finally:
+                undo()
+            child = made[-1].child_cpu_s if mode != "off" else 0.0
+            if mode == "on":
+                size = os.path.getsize(path)
             res[mode].append((wall, cpu, child))
-            print(f"repeat {r} {mode:>3}: wall {wall:.3f} s, loop CPU {cpu:.3f} s"
-                  + (f", recorder process CPU {child:.3f} s" if mode == "on" else ""), flush=True)
+            print(f"repeat {r} {mode:>5}: wall {wall:.3f} s, loop CPU {cpu:.3f} s"
+                  + (f", recorder process CPU {child:.3f} s" if mode != "off" else ""), flush=True)
+    if args.split:
+        hooks = [b[1] / a[1] for a, b in zip(res["off"], res["hooks"])]
+        print(f"  loop CPU recorded without the hand-over / unrecorded, paired: median "
+              f"{statistics.median(hooks):.3f} ({' '.join(f'{x:.3f}' for x in hooks)})")
+    if args.json:
+        print(json.dumps({"res": res, "load": os.getloadavg()[0], "bytes": size}))
+        return 0
+    report(res, args.duration, args.seed, args.repeats, size)
+    return 0
+
+
+def _without_hand_over():
+    """The process recorder's hand-over left out (``--split``): each batch dropped, every frame
+    given a place at once. Returns the undo."""
+    hand_over, place = P.ProcessRecorder._hand_over, P.ProcessRecorder._frame_place
+
+    def drop(self):
+        self._handed = time.perf_counter()
+        self._batch = []
+    P.ProcessRecorder._hand_over = drop
+    P.ProcessRecorder._frame_place = lambda self: True
+
+    def undo():
+        P.ProcessRecorder._hand_over, P.ProcessRecorder._frame_place = hand_over, place
+    return undo
+
+
+def report(res: dict, d: float, seed: int, repeats: int, size: int, label: str = "") -> list:
+    """Medians and paired ratios of ``res`` (``{"off"|"on": [(wall, loop CPU, child CPU)]}``);
+    the paired loop-CPU ratios returned."""
     med = statistics.median
     load = os.getloadavg()
-    d = args.duration
     off_w, off_c = med(x[0] for x in res["off"]), med(x[1] for x in res["off"])
     on_w, on_c = med(x[0] for x in res["on"]), med(x[1] for x in res["on"])
     child = med(x[2] for x in res["on"])
     pw = med(b[0] / a[0] for a, b in zip(res["off"], res["on"]))
     pc = med(b[1] / a[1] for a, b in zip(res["off"], res["on"]))
-    print(f"paper-calm seed {args.seed}, {d:g} s simulated, {args.repeats} pairs; load average "
+    print(f"{label}paper-calm seed {seed}, {d:g} s simulated, {repeats} pairs; load average "
           f"{load[0]:.1f} {load[1]:.1f} {load[2]:.1f} on {os.cpu_count()} CPUs; file "
-          f"{os.path.getsize(path) / 1e6:.1f} MB")
+          f"{size / 1e6:.1f} MB")
     print(f"  wall      off {off_w:.3f} s ({d / off_w:.0f}x)  on {on_w:.3f} s ({d / on_w:.0f}x)  "
           f"ratio {on_w / off_w:.3f}, paired {pw:.3f}")
     print(f"  loop CPU  off {off_c / d * 1e3:.2f} ms per simulated s  on {on_c / d * 1e3:.2f}  "
           f"ratio {on_c / off_c:.3f}, paired {pc:.3f}")
     print(f"  recorder process CPU {child / d * 1e3:.2f} ms per simulated s (its start-up included)")
+    return [b[1] / a[1] for a, b in zip(res["off"], res["on"])]
+
+
+def compare(args: argparse.Namespace) -> int:
+    """This tree and ``args.compare_tree``, a pair each per round, alternated (module docstring)."""
+    trees = {"this tree": _ROOT, "other": str(Path(args.compare_tree).resolve())}
+    got: dict = {k: {"off": [], "on": []} for k in trees}
+    size = 0
+    for r in range(args.repeats):
+        for name in (list(trees) if r % 2 == 0 else list(trees)[::-1]):
+            out = subprocess.run([sys.executable, __file__, "--repeats", "1", "--duration",
+                                  str(args.duration), "--seed", str(args.seed), "--json",
+                                  "--root", trees[name]], capture_output=True, text=True,
+                                 env=dict(os.environ, PYTHONPATH=trees[name]), check=True)
+            one = json.loads(out.stdout.strip().splitlines()[-1])
+            size = one["bytes"]
+            for mode in ("off", "on"):
+                got[name][mode].extend(one["res"][mode])
+            wall, cpu, child = one["res"]["on"][0]
+            print(f"round {r} {name}: loop CPU off {one['res']['off'][0][1]:.3f} s, on {cpu:.3f} s, "
+                  f"child {child:.3f} s, load {one['load']:.1f}", flush=True)
+    ratios = {}
+    for name, tree in trees.items():
+        ratios[name] = report(got[name], args.duration, args.seed, args.repeats, size,
+                              label=f"{name} ({tree}): ")
+    cross = [a / b for a, b in zip(ratios["this tree"], ratios["other"])]
+    print(f"this tree's paired loop ratio over the other's, same round: median "
+          f"{statistics.median(cross):.3f} ({' '.join(f'{x:.3f}' for x in cross)})")
     return 0
 
 
