@@ -158,8 +158,10 @@ class SimLink:
             self._collect()
             out, self._queue = self._queue, []
             return out
-        new = self.sim.drain()                # (_collect, without the queue between)
+        sim = self.sim                        # (_collect, without the queue between; and
+        new = sim._out                        # Simulator.drain, written in place)
         if new:
+            sim._out = []
             uncounted = self._uncounted
             uncounted.append(new)
             if len(uncounted) >= _UNCOUNTED_MAX:
@@ -176,9 +178,11 @@ class SimLink:
         """
         if self._closed:
             raise RuntimeError("send_tau: link is closed")
-        self.sim.set_tau(tau)
-        self._tau_times.append(self.sim.t)
-        if len(self._tau_times) >= _UNCOUNTED_MAX:
+        sim = self.sim
+        sim.set_tau(tau)
+        tau_times = self._tau_times
+        tau_times.append(sim._model.t)        # (Simulator.t)
+        if len(tau_times) >= _UNCOUNTED_MAX:
             self._count()
 
     def set_sonar_scan(self, plan) -> None:

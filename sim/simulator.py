@@ -412,7 +412,12 @@ class Simulator:
         ValueError
             If ``tau4`` is not 4 finite numbers (the previous command then stays in force).
         """
-        X, Y, Z, N = _floats4(tau4)
+        if type(tau4) is np.ndarray and tau4.dtype.char == "d" and tau4.shape == (4,):
+            X, Y, Z, N = v = tau4.tolist()    # (_floats4's own test, written in place)
+            if not math.isfinite(X + Y + Z + N):
+                X, Y, Z, N = _floats4(v)      # its ValueError
+        else:
+            X, Y, Z, N = _floats4(tau4)
         if not self._armed:
             self._tau_cmd = [0.0, 0.0, 0.0, 0.0]
             self._saturated = _UNSATURATED
@@ -482,7 +487,10 @@ class Simulator:
         model = self._model
         if not self._armed:
             model.tau6[:] = 0.0
-        faces, posts = self._obstacle_rows()
+        ob = self._obstacles                  # (_obstacle_rows, written in place)
+        if ob[0] is not self.world or ob[1] != (self.hull_radius_m, self.hull_half_axis_m):
+            ob = self._obstacles = _obstacles(self.world, self.hull_radius_m, self.hull_half_axis_m)
+        faces, posts = ob[2], ob[3]
         rows = self._rows
         if rows.shape[0] < n:
             rows = self._rows = np.empty((n, 12))

@@ -79,6 +79,33 @@ def test_bad_command_is_rejected_and_previous_command_kept():
     assert np.allclose(s.tau_command, [10.0, 0, 0, 0])
 
 
+def test_a_float64_command_with_a_nan_or_infinity_is_rejected_and_the_thrust_kept_bounded():
+    """The engine's own command type (float64, shape (4,)) takes the fast path: a NaN or an
+    infinity on any axis is still refused (the held command and the produced thrust target
+    unchanged), a finite command beyond tau_max still clipped per axis, through a current."""
+    s = _bare(world=World((), 4.0, current=Current(0.3, 45.0)))
+    s.arm()
+    s.set_tau(np.array([10.0, -5.0, 2.0, 1.0]))
+    held, target = s.tau_command, s.thrust_target
+    for bad in (math.nan, math.inf, -math.inf):
+        for axis in range(4):
+            tau = np.array([10.0, -5.0, 2.0, 1.0])
+            tau[axis] = bad
+            with pytest.raises(ValueError, match="non-finite"):
+                s.set_tau(tau)
+            assert s.tau_command.tolist() == held.tolist()
+            assert s.thrust_target.tolist() == target.tolist()
+    tau_max = np.asarray(s.params["tau_max"], float)
+    s.set_tau(np.array([1e6, -1e6, 0.5, -1e6]))
+    assert s.tau_command.tolist() == [tau_max[0], -tau_max[1], 0.5, -tau_max[3]]
+    assert s.saturated.tolist() == [True, True, False, True]
+    s.step(10)
+    assert np.all(np.isfinite(s.state))
+    s.disarm()
+    s.set_tau(np.array([50.0, 0.0, 0.0, 0.0]))
+    assert s.tau_command.tolist() == [0.0] * 4 and s.thrust_target.tolist() == [0.0] * 4
+
+
 def test_clock_is_integer_ms_ticks():
     s = _bare(dt=0.02)
     s.step(50_000)
