@@ -82,7 +82,7 @@ class SimLink:
     # ---------------------------------------------------------------- clock and stepping
     def now(self) -> float:
         """Simulation time, s."""
-        return self.sim.t
+        return self.sim._model.t              # (Simulator.t: a property call less a tick)
 
     def advance(self, dt: float) -> None:
         """Step the simulator by ``dt`` seconds: whole physics ticks (lockstep).
