@@ -65,6 +65,10 @@ class SimLink:
         self._queue: list = []
         #: each device's sample times in arrival order, the window's oldest first
         self._times: dict[str, list[float]] = {name: [] for name in STALE_S}
+        #: each device's cell for :meth:`_count`: [its times' append, its name, its newest]
+        self._cells = {name: [self._times[name].append, name, -math.inf]
+                       for name in set(DEVICE_OF.values())}
+        self._cell_of = {T: self._cells[name] for T, name in DEVICE_OF.items()}
         #: the devices whose times ever arrived out of order (or NaN): the others' lists are
         #: sorted, so :meth:`health` cuts the times that left the window at a bisection
         self._unsorted: set[str] = set()
@@ -124,23 +128,36 @@ class SimLink:
 
     def _count(self) -> None:
         """Each device's sample times and newest time from the batches not yet counted (what
-        :meth:`health` reads), and the commands' times."""
-        times, last, unsorted = self._times, self._last, self._unsorted
+        :meth:`health` reads), and the commands' times.
+
+        One pass over the samples: a sample's type names its device's cell (the times' append,
+        the name, the newest time so far), the time is appended, and the newest taken where
+        ``not t <= newest``; a NaN, or a time before the newest, marks the device unsorted."""
+        last, unsorted = self._last, self._unsorted
+        cells = self._cells
+        for c in cells.values():
+            c[2] = last.get(c[1], -math.inf)
+        cell_of = self._cell_of.get
         for batch in self._uncounted:
             for s in batch:
-                name = DEVICE_OF.get(type(s))
-                if name is not None:
+                c = cell_of(type(s))
+                if c is not None:
                     t = s.t
-                    times[name].append(t)
-                    newest = last.get(name, -math.inf)
-                    if not t <= newest:
-                        last[name] = t
-                        if t != t:
-                            unsorted.add(name)
-                    elif t != newest:           # older than the newest: out of order
-                        unsorted.add(name)
+                    c[0](t)
+                    if t > c[2]:                # (the common case: later than the newest)
+                        c[2] = t
+                    elif not t == c[2]:         # NaN, after a NaN, or older than the newest
+                        if not t <= c[2]:
+                            c[2] = t
+                            if t != t:
+                                unsorted.add(c[1])
+                        else:                   # older than the newest: out of order
+                            unsorted.add(c[1])
+        for c in cells.values():
+            if not c[2] == -math.inf or c[1] in last:   # (a newest ever taken, NaN too)
+                last[c[1]] = c[2]
         self._uncounted = []
-        tau_times = self._tau_times
+        times, tau_times = self._times, self._tau_times
         if tau_times:
             prev = last.get("thrusters", -math.inf)
             if not (prev <= tau_times[0] and tau_times == sorted(tau_times)):
