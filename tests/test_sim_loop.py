@@ -13,7 +13,7 @@ import pytest
 
 from core.detect.extent import END_BEAMS, END_MARGIN_M, END_MAX_INCIDENCE_DEG
 from core.fossen import wrap
-from core.messages import GyroSample, LinkHealth
+from core.messages import DepthSample, GyroSample, LinkHealth
 from sim.link import DEVICE_OF, SimLink
 from sim.params import make_params
 from sim.scenario import PAPER_WAVES, build, parse_scenario
@@ -129,6 +129,33 @@ def test_link_health_rates_and_ages_are_the_one_sample_at_a_time_counts_with_lat
                 assert type(h) is LinkHealth and h == LinkHealth(
                     name, rate, age, h.decode_errors, age > link.stale_s[name], True, "")
     assert link._unsorted == {"gyro", "thrusters"}      # both kinds of late time were met
+
+
+def test_link_health_after_nan_infinite_and_late_samples_in_one_batch_is_the_reference():
+    """Within one batch, gyro and depth samples stamped NaN, +-inf, later again after a NaN,
+    older than the newest and equal to it: the link's rates and ages equal the one sample at a
+    time reference's, and both devices are judged out of order (the waves and their current
+    running)."""
+    sim, link, _ = build(parse_scenario(PAPER_WAVES, "t", "t.toml"), 3)
+    sim.arm()
+    ref = _DequeHealth(link.window_s)
+    odd = {100: [math.nan, 1.0], 101: [-math.inf], 150: [math.inf], 151: [0.5, 0.5],
+           250: [math.nan, -math.inf], 260: [-1.0]}
+    for k in range(400):
+        t = sim.t
+        for dt in odd.get(k, ()):
+            sim._out.append(GyroSample(t - dt, 0.0))
+            sim._out.append(DepthSample(t - dt, 1.0))
+        link.advance(0.02)
+        link.send_tau(np.array([10.0, 0.0, 0.0, 0.0]))
+        ref.add("thrusters", sim.t)
+        for s in link.poll():
+            ref.add(DEVICE_OF[type(s)], s.t)
+        if k % 7 == 0 or k in odd:
+            got = link.health()
+            for name, (rate, age) in ref.rows(sim.t).items():
+                assert (got[name].rate_hz, got[name].age_s) == pytest.approx((rate, age), nan_ok=True, rel=0, abs=0), (k, name)
+    assert {"gyro", "depth"} <= link._unsorted
 
 
 def test_hull_contact_is_only_found_within_the_hulls_reach_of_an_obstacle():
