@@ -83,6 +83,14 @@ FAULT_KINDS: dict[str, dict[str, _Spec]] = {
 }
 COMMON_KEYS = ("kind", "start_s", "duration_s", "rearm_after_s")
 REARM_TRIES = 10
+#: the kinds that drop or alter samples (:meth:`FaultInjector.filter`): a sample at a time none
+#: of them is active at passes as it is, with no draw from the outliers stream
+SAMPLE_KINDS = frozenset({"unplugged", "sonar_blackout", "clutter_storm", "dvl_lock_loss",
+                          "gyro_invalid", "serial_garbage", "depth_spikes"})
+#: a sample's type -> the device an ``unplugged`` fault names
+_DEVICE_OF = {DvlSample: "dvl", GyroSample: "gyro", AttitudeSample: "attitude",
+              DepthSample: "depth", SonarFrame: "sonar", SonarDetection: "sonar",
+              SonarBeam: "sonar"}
 
 
 @dataclass(frozen=True, slots=True)
@@ -193,6 +201,9 @@ class FaultInjector:
         self._buckets = _TokenBuckets(self.budget.rate_hz, self.budget.burst)
         self._queues: dict[int, list[bytes]] = {}
         self._vehicle_faults = any(f.kind in ("thruster", "current_surge") for f in self.faults)
+        #: [start, end) of each fault that drops or alters samples (Fault.active's window)
+        self._sample_windows = tuple((f.start_s, f.end_s) for f in self.faults
+                                     if f.kind in SAMPLE_KINDS)
         self._flood_acc = 0.0
         self._rr = 0
         #: counters: samples dropped / altered, commands by fate, decode errors, re-arms
@@ -218,18 +229,22 @@ class FaultInjector:
         """The samples as the engine receives them under the faults active at each one's time."""
         if not self.faults:
             return samples
+        windows = self._sample_windows
         out = []
         for s in samples:
-            for r in self._one(s):
-                out.append(r)
+            t = s.t
+            for t0, t1 in windows:
+                if t0 <= t < t1:   # a fault that may drop or alter it is on: judged in full
+                    out.extend(self._one(s))
+                    break
+            else:   # none on (or no time to be on at): as it is, as _one would give it
+                out.append(s)
         return out
 
     def _one(self, s: Any) -> list:
         t = s.t
         typ = type(s)
-        dev = {DvlSample: "dvl", GyroSample: "gyro", AttitudeSample: "attitude",
-               DepthSample: "depth", SonarFrame: "sonar", SonarDetection: "sonar",
-               SonarBeam: "sonar"}.get(typ)
+        dev = _DEVICE_OF.get(typ)
         if dev is not None and self.disconnected(dev, t):
             self.stats["samples_dropped"] += 1
             return []
@@ -402,11 +417,19 @@ class FaultInjector:
             n_new = int(self._flood_acc)
             self._flood_acc -= n_new
             nc = f.params["clients"]
+            queues = self._queues
             for j in range(n_new):
-                q = self._queues.setdefault(j % nc, [])
+                q = queues.setdefault(j % nc, [])
                 st["commands_sent"] += 1
                 if len(q) >= QUEUE_LIMIT:
                     st["commands_lost_queue_full"] += 1
+                    if j % nc == nc - 1 and all(len(queues[c]) >= QUEUE_LIMIT for c in range(nc)):
+                        # every client's queue full after a whole round: the rest of this
+                        # tick's messages are all lost (queues only grow here), counted at once
+                        rest = n_new - 1 - j
+                        st["commands_sent"] += rest
+                        st["commands_lost_queue_full"] += rest
+                        break
                     continue
                 q.append(self._flood_message(st["commands_sent"], engine))
         st["commands_waiting_max"] = max(st["commands_waiting_max"],

@@ -123,13 +123,17 @@ def test_serial_garbage_reaches_the_engine_through_the_real_decoder(runs):
 
 def test_command_flood_is_held_to_the_budget_and_refused_or_rate_limited(runs):
     st = runs["command_flood"]["faults"]
-    assert st["commands_sent"] == pytest.approx(35000 * 20, rel=0.01)
+    # 35 000 Hz for 20 s, 700 a 50 Hz tick (the rate's fraction carried between ticks)
+    assert abs(st["commands_sent"] - 35000 * 20) <= 1
     # 32 a tick at most (CommandBudget.max_commands), the backlog (4 clients x QUEUE_LIMIT)
     # drained after the flood at the same pace
     served = st["commands_handled"] + st["commands_refused"] + st["commands_rate_limited"]
     assert st["commands_waiting_max"] <= 4 * QUEUE_LIMIT
     assert served <= 32 * 50 * 20 + 4 * QUEUE_LIMIT
     assert st["commands_lost_queue_full"] > 0.9 * st["commands_sent"]
+    # every message sent was served or lost to a full queue, none twice (the backlog drained
+    # before the run's end; a tick's messages past full queues are counted lost at once)
+    assert st["commands_sent"] == served + st["commands_lost_queue_full"]
     assert st["commands_rate_limited"] > 0 and st["commands_refused"] > 0
     # the flood's x_d inside the standoff was refused: the setpoint never moved
     assert runs["command_flood"]["ex_max_m"] < 0.2
