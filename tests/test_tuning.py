@@ -286,6 +286,27 @@ class _AxisRef:
                 "band": self.band, "delta": self.delta if step else None}
 
 
+class _SegmentRef:
+    """A segment's reference figures: each axis' :class:`_AxisRef` and the ticks, saturated
+    ticks and |tau| sums, taken a tick at a time; ``check(row)`` asserts a telemetry row."""
+
+    def __init__(self, axes):
+        self.axes, self.tau_abs, self.ticks, self.sat_ticks = axes, [0.0] * 4, 0, 0
+
+    def take(self, t, errors, tau, sat):
+        for a in AXES:
+            self.axes[a].add(t, errors[ERROR_KEYS[a]])
+        self.ticks += 1
+        self.sat_ticks += bool(sat.any())
+        for k in range(4):
+            self.tau_abs[k] += abs(float(tau[k]))
+
+    def check(self, row):
+        assert row["axes"] == {a: self.axes[a].row() for a in AXES}
+        assert row["effort"] == [v / self.ticks for v in self.tau_abs]
+        assert row["saturation"] == self.sat_ticks / self.ticks
+
+
 def _random_ticks(rng, n, t0):
     """n ticks of errors (some None, some NaN, a step's approach), thrust and saturation."""
     for i in range(n):
@@ -314,26 +335,19 @@ def test_segment_figures_equal_the_python_running_statistics_to_the_bit():
     band = BAND_BOUNDS.by_axis()
     deltas = {"x": 0.5, "psi": 4.0, "z": 0.0, "ydot": 0.0}
     t_start = 0.02
-    ref = {a: _AxisRef(t_start, 5.0, deltas[a], max(SETTLING_FRACTION * abs(deltas[a]), band[a]))
-           for a in AXES}
-    tau_abs, ticks, sat_ticks = [0.0] * 4, 0, 0
+    ref = _SegmentRef({a: _AxisRef(t_start, 5.0, deltas[a],
+                                   max(SETTLING_FRACTION * abs(deltas[a]), band[a]))
+                       for a in AXES})
     first = True
     for t, errors, tau, sat in _random_ticks(rng, 3000, 0.0):
         j.on_tick(t, "SERVOING", sp2, g, errors, tau, sat, 0)
         if first:   # the segment the step starts begins at its first tick
             first = False
             assert j._seg.t0 == t_start
-        for a in AXES:
-            ref[a].add(t, errors[ERROR_KEYS[a]])
-        ticks += 1
-        sat_ticks += bool(sat.any())
-        for k in range(4):
-            tau_abs[k] += abs(float(tau[k]))
+        ref.take(t, errors, tau, sat)
     row = j.telemetry()["segments"][-1]
-    assert row["axes"] == {a: ref[a].row() for a in AXES}
+    ref.check(row)
     assert row["axes"]["x"]["rise_s"] is not None and row["axes"]["psi"]["overshoot_pct"] > 0
-    assert row["effort"] == [v / ticks for v in tau_abs]
-    assert row["saturation"] == sat_ticks / ticks
 
 
 def test_a_segment_recorded_in_the_layout_before_restores_and_goes_on_to_the_same_figures():
@@ -348,36 +362,24 @@ def test_a_segment_recorded_in_the_layout_before_restores_and_goes_on_to_the_sam
     sp, g = Setpoint(), Gains()
     params = {**sp.as_dict(), **g.as_dict()}
     band = BAND_BOUNDS.by_axis()
-    ref = {a: _AxisRef(10.0, 5.0, 0.0, band[a]) for a in AXES}
-    tau_abs, ticks, sat_ticks = [0.0] * 4, 0, 0
+    ref = _SegmentRef({a: _AxisRef(10.0, 5.0, 0.0, band[a]) for a in AXES})
     gen = _random_ticks(rng, 900, 10.0)
-
-    def take(t, errors, tau, sat):
-        nonlocal ticks, sat_ticks
-        for a in AXES:
-            ref[a].add(t, errors[ERROR_KEYS[a]])
-        ticks += 1
-        sat_ticks += bool(sat.any())
-        for k in range(4):
-            tau_abs[k] += abs(float(tau[k]))
     for _ in range(400):
-        take(*next(gen))
+        ref.take(*next(gen))
     old = object.__new__(_Segment)   # the layout before, as its recording holds it
     axes = {}
     for a in AXES:
         ax = axes[a] = object.__new__(_AxisStats)
         for k in _AxisStats.__slots__:
-            setattr(ax, k, getattr(ref[a], k))
+            setattr(ax, k, getattr(ref.axes[a], k))
     old.__dict__.update(n=0, t0=10.0, t_last=18.0, params=params, cause="start", settle_s=5.0,
-                        axes=axes, ticks=ticks, sat_ticks=sat_ticks, tau_abs=list(tau_abs),
-                        fixes0=0, fixes1=0, end=None)
+                        axes=axes, ticks=ref.ticks, sat_ticks=ref.sat_ticks,
+                        tau_abs=list(ref.tau_abs), fixes0=0, fixes1=0, end=None)
     j = TuningJournal((40.0, 20.0, 40.0, 8.0), settle_s=5.0)
     j.restore(decode(encode({"_seg": old, "_first": dict(params)})))
     for t, errors, tau, sat in gen:
         j.on_tick(t, "SERVOING", sp, g, errors, tau, sat, 0)
-        take(t, errors, tau, sat)
+        ref.take(t, errors, tau, sat)
     row = j.telemetry()["segments"][-1]
     assert row["start_s"] == 10.0 and row["cause"] == "start"
-    assert row["axes"] == {a: ref[a].row() for a in AXES}
-    assert row["effort"] == [v / ticks for v in tau_abs]
-    assert row["saturation"] == sat_ticks / ticks
+    ref.check(row)
