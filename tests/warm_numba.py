@@ -16,7 +16,7 @@ import time
 
 import numpy as np
 
-from core.clock import run_lockstep
+from core.clock import run_lockstep, warm_engine
 from core.engine import Engine
 from sim.scenario import build, load_scenario
 
@@ -54,6 +54,7 @@ def main() -> None:
     t0 = time.perf_counter()
     sim, link, cfg = build(load_scenario("paper-waves"), 1)
     eng = Engine(link, cfg)
+    warm_engine(eng)   # the kernels with the types a real-time loop's warm-up calls them with
     eng.command({"op": "arm"})
     run_lockstep(eng, link, 1.5)   # 3 sonar frames at 2 Hz: rendered and detected
     sim, link, cfg = build(load_scenario("tank-circuit"), 1, fidelity="fix")
