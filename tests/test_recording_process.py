@@ -82,6 +82,36 @@ def test_every_nth_frame_only_and_a_locked_file_refused(tmp_path):
     assert rec.status()["frames"] == 4
 
 
+def test_a_parent_gone_before_the_child_is_ready_still_gets_a_finished_file(tmp_path):
+    """A run so short (or killed so early) that its process is gone before the recorder's child
+    has started: the child's "ready" meets a closed pipe, and it still writes what it was
+    handed and finishes the file, marker removed (it used to die of the broken pipe there,
+    leaving the file unfinished and locked)."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+    from core.recording import process
+    from core.recording.recover import RecordingLock
+    from core.recording.writer import FLUSH_S, MAX_PENDING_FRAMES
+    root = Path(__file__).resolve().parents[1]
+    path = tmp_path / "short.mcap"
+    lock = RecordingLock(str(path))
+    env = dict(os.environ, PYTHONPATH=str(root))
+    child = subprocess.Popen([sys.executable, "-m", "core.recording.process"], stdin=subprocess.PIPE,
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env, cwd=root,
+                             pass_fds=(lock._fd,))
+    child.stdout.close()   # the parent's end of the child's reports: nobody reads them any more
+    process._send(child.stdin.fileno(), (str(path), 1, MAX_PENDING_FRAMES, FLUSH_S, lock._fd))
+    os.close(lock._fd)
+    lock._fd = None
+    child.stdin.close()    # and its run is over: the end of the pipe
+    assert child.wait(timeout=60) == 0, child.stderr.read().decode()
+    child.stderr.close()
+    assert not Path(str(path) + ".recording").exists()
+    assert read_recording(path).finished
+
+
 def test_a_parent_that_dies_mid_run_leaves_a_finished_file(tmp_path):
     """The run's process killed (os._exit) 2 s into a recorded lockstep run, never closing its
     recorder: the child reads the end of its pipe, writes what it was handed, the summary and

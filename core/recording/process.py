@@ -467,7 +467,10 @@ def _child() -> int:
         _send(out, ("error", str(exc)))
         return 1
     rec._report_fd = out
-    _send(out, ("ready",))
+    try:
+        _send(out, ("ready",))
+    except OSError:   # the parent is gone already (a short run that ended or was killed
+        rec._report_fd = None   # before this process started): write what it handed over
     while True:
         if not select.select([fin], [], [], rec.flush_s)[0]:
             # no batch for a flush interval (the loop paused): the chunk in progress closed
