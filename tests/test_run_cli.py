@@ -40,26 +40,35 @@ def test_vehicle_that_diverges_within_its_bounds_fails_the_run_in_one_line(tmp_p
     assert len(err) == 1 and err[0].startswith("sonarservo run: the simulated vehicle diverged (")
 
 
-def test_a_wall_following_run_does_not_import_what_it_does_not_use(tmp_path):
-    """``sonarservo run paper-calm`` in a fresh process: it ran, and it never imported the
-    identification fit (an IDENT run's), the command channel's zmq or the DSP-3000 decoder (a
-    run with faults'), nor the recording's mcap, the console's textual, optuna or matplotlib."""
+def _run_in_a_fresh_process(tmp_path, args, imported):
+    """``sonarservo run paper-calm --no-defaults ARGS --json M`` in a fresh process: its exit
+    code, its summary and the sorted modules ``m`` it imported for which the expression
+    ``imported`` (of ``m``) holds."""
     import json
     import os
     import subprocess
     import sys
     from pathlib import Path
     root = Path(__file__).resolve().parents[1]
+    summary = tmp_path / "m.json"
     code = ("import sys, json, sonarservo.cli as c\n"
-            f"rc = c.main(['run', 'paper-calm', '--duration', '0.1', '--no-defaults', '--json', {str(tmp_path / 'm.json')!r}])\n"
-            "print(json.dumps([rc, sorted(m for m in sys.modules if m.split('.')[0] in "
-            "('tools', 'zmq', 'mcap', 'textual', 'optuna', 'matplotlib', 'dask') "
-            "or m == 'core.protocols.dsp3000')]))\n")
+            f"rc = c.main(['run', 'paper-calm', '--no-defaults', *{list(args)!r}, '--json', {str(summary)!r}])\n"
+            f"print(json.dumps([rc, sorted(m for m in sys.modules if {imported})]))\n")
     env = dict(os.environ, PYTHONPATH=str(root))
     out = subprocess.run([sys.executable, "-c", code], cwd=root, env=env, capture_output=True,
                          text=True, timeout=120)
-    rc, unused = json.loads(out.stdout.strip().splitlines()[-1])
-    assert rc == 0 and json.loads((tmp_path / "m.json").read_text())["ticks"] == 5
+    rc, seen = json.loads(out.stdout.strip().splitlines()[-1])
+    return rc, json.loads(summary.read_text()), seen
+
+
+def test_a_wall_following_run_does_not_import_what_it_does_not_use(tmp_path):
+    """``sonarservo run paper-calm`` in a fresh process: it ran, and it never imported the
+    identification fit (an IDENT run's), the command channel's zmq or the DSP-3000 decoder (a
+    run with faults'), nor the recording's mcap, the console's textual, optuna or matplotlib."""
+    unused_here = ("m.split('.')[0] in ('tools', 'zmq', 'mcap', 'textual', 'optuna', 'matplotlib', "
+                   "'dask') or m == 'core.protocols.dsp3000'")
+    rc, m, unused = _run_in_a_fresh_process(tmp_path, ['--duration', '0.1'], unused_here)
+    assert rc == 0 and m["ticks"] == 5
     assert unused == []
 
 
@@ -68,22 +77,9 @@ def test_a_fix_fidelity_run_imports_neither_opencv_nor_the_ping360_protocol(tmp_
     scanning sonar: it ran, and it never imported OpenCV (the detector's smoothing), the Ping360
     protocol (the scan planner's ping timing) nor the first-return search (whose compiled
     kernels WallDetector's construction loaded)."""
-    import json
-    import os
-    import subprocess
-    import sys
-    from pathlib import Path
-    root = Path(__file__).resolve().parents[1]
-    code = ("import sys, json, sonarservo.cli as c\n"
-            f"rc = c.main(['run', 'paper-calm', '--duration', '0.6', '--no-defaults', '--fidelity', 'fix', "
-            f"'--json', {str(tmp_path / 'm.json')!r}])\n"
-            "print(json.dumps([rc, sorted(m for m in sys.modules if m.split('.')[0] == 'cv2' "
-            "or m in ('core.protocols.ping360', 'core.detect.search'))]))\n")
-    env = dict(os.environ, PYTHONPATH=str(root))
-    out = subprocess.run([sys.executable, "-c", code], cwd=root, env=env, capture_output=True,
-                         text=True, timeout=120)
-    rc, unused = json.loads(out.stdout.strip().splitlines()[-1])
-    m = json.loads((tmp_path / "m.json").read_text())
+    image_or_scan = "m.split('.')[0] == 'cv2' or m in ('core.protocols.ping360', 'core.detect.search')"
+    rc, m, unused = _run_in_a_fresh_process(tmp_path, ['--duration', '0.6', '--fidelity', 'fix'],
+                                            image_or_scan)
     assert rc == 0 and m["fidelity"] == "fix" and m["ticks"] == 30
     assert unused == []
 
@@ -92,23 +88,12 @@ def test_a_fix_fidelity_run_does_not_import_the_image_sonar_renderer(tmp_path):
     """``sonarservo run paper-calm --fidelity fix`` in a fresh process draws its fixes from the
     fix-level sonar: it ran, and it never imported the image renderer, its ray geometry or its
     quantisation (nor compiled or loaded their kernels); an image run does import them."""
-    import json
-    import os
-    import subprocess
-    import sys
-    from pathlib import Path
-    root = Path(__file__).resolve().parents[1]
-    env = dict(os.environ, PYTHONPATH=str(root))
+    sonar = "m.startswith('sim.sonar')"
     seen = {}
     for fidelity in ("fix", "image"):
-        code = ("import sys, json, sonarservo.cli as c\n"
-                f"rc = c.main(['run', 'paper-calm', '--duration', '0.1', '--no-defaults', '--fidelity', "
-                f"{fidelity!r}, '--json', {str(tmp_path / 'm.json')!r}])\n"
-                "print(json.dumps([rc, sorted(m for m in sys.modules if m.startswith('sim.sonar'))]))\n")
-        out = subprocess.run([sys.executable, "-c", code], cwd=root, env=env, capture_output=True,
-                             text=True, timeout=120)
-        rc, seen[fidelity] = json.loads(out.stdout.strip().splitlines()[-1])
-        assert rc == 0 and json.loads((tmp_path / "m.json").read_text())["fidelity"] == fidelity
+        rc, m, seen[fidelity] = _run_in_a_fresh_process(
+            tmp_path, ['--duration', '0.1', '--fidelity', fidelity], sonar)
+        assert rc == 0 and m["fidelity"] == fidelity
     image_path = {"sim.sonar.renderer", "sim.sonar.geometry", "sim.sonar.quantise"}
     assert "sim.sonar.fixlevel" in seen["fix"] and not image_path & set(seen["fix"])
     assert image_path <= set(seen["image"])
