@@ -195,3 +195,14 @@ def pooled_image_numpy(r, off: int, fresh: np.ndarray, idx: np.ndarray, val: np.
     r._extra[r._flag] = 0.0
     r._flag[:] = False
     return image
+
+
+def pooled_image_compiled(r, off: int, fresh: np.ndarray, idx: np.ndarray, val: np.ndarray,
+                          fish: list, out: np.ndarray) -> None:
+    """The same frame by the compiled pass itself, ``sim.sonar.renderer._pooled_image_nb``, on
+    the renderer ``r``'s own arrays (its fish as boxes and patches, overlap on), into ``out``."""
+    from sim.sonar.renderer import _pooled_image_nb
+    boxes, patches = r._fish_arrays(fish)
+    _pooled_image_nb(r._col, r._static_flat, r._pool, off, fresh, r._body_idx, r._body_val,
+                     idx, val, boxes, patches, r.config.sidelobe_level, r._sig, r._seen,
+                     r._extra, r._flag, r._lut, True, out)

@@ -11,7 +11,8 @@ from core.messages import SonarFrame
 from sim.sonar import BodyReturn, SonarConfig, SonarRenderer
 from sim.world import Post, Wall, World
 
-from sonar_reference import pooled_image_numpy, renderer_deposits_numpy, renderer_hits_numpy
+from sonar_reference import (pooled_image_compiled, pooled_image_numpy, renderer_deposits_numpy,
+                             renderer_hits_numpy)
 
 DEPTH = 0.75
 
@@ -494,7 +495,6 @@ def test_compiled_pooled_frame_equals_its_numpy_reference_to_the_bit(case):
     else:   # tilted down at a near floor: ray spans of many bins, more deposits than fresh draws
         cfg = SonarConfig(tilt_deg=40.0, n_elevation_rays=4, fish_probability=0.0)
         world, eta = World(walls=(Wall((6.0, 0.0), 0.0),), floor_depth=2.0), pose(z=1.0)
-    from sim.sonar.renderer import _pooled_image_nb
     r = SonarRenderer(cfg, np.random.default_rng(3))
     rng = np.random.default_rng(4)
     for _ in range(3):
@@ -504,10 +504,7 @@ def test_compiled_pooled_frame_equals_its_numpy_reference_to_the_bit(case):
         fresh = r._speckle(rng, 2 * r.n_rays)
         ref = pooled_image_numpy(r, off, fresh, idx, val, fish)
         got = np.empty_like(ref)
-        boxes, patches = r._fish_arrays(fish)
-        _pooled_image_nb(r._col, r._static_flat, r._pool, off, fresh, r._body_idx, r._body_val,
-                         idx, val, boxes, patches, cfg.sidelobe_level, r._sig, r._seen, r._extra,
-                         r._flag, r._lut, True, got)
+        pooled_image_compiled(r, off, fresh, idx, val, fish, got)
         np.testing.assert_array_equal(got, ref)
         assert not (r._extra.any() or r._flag.any() or r._sig.any() or r._seen.any())
         eta = eta + np.array([0.1, -0.05, 0.0, 0.0, 0.0, 0.05])
@@ -522,7 +519,6 @@ def test_one_call_ping_equals_the_separate_steps_to_the_bit():
     frame of the separate steps (the hits read at the water's sound speed, the deposits, the
     fish, the pool offset and fresh draws, the composition) byte for byte, frame after frame,
     with fish in about half of them."""
-    from sim.sonar.renderer import _pooled_image_nb
     cfg = SonarConfig(fish_probability=0.3, max_fish=3, sidelobe_level=0.01,
                       water_sound_speed=1480.0)
     world = World(walls=(Wall((6.0, 0.0), 0.0, half_length=2.0), Wall((0.0, 5.0), 90.0)),
@@ -540,9 +536,6 @@ def test_one_call_ping_equals_the_separate_steps_to_the_bit():
         off = int(r._rng_speckle.integers(0, r._pool.size - r.n_bins * r.n_beams + 1))
         fresh = r._speckle(r._rng_speckle, 2 * r.n_rays)
         want = np.empty_like(got)
-        boxes, patches = r._fish_arrays(fish)
-        _pooled_image_nb(r._col, r._static_flat, r._pool, off, fresh, r._body_idx, r._body_val,
-                         idx, val, boxes, patches, cfg.sidelobe_level, r._sig, r._seen, r._extra,
-                         r._flag, r._lut, True, want)
+        pooled_image_compiled(r, off, fresh, idx, val, fish, want)
         np.testing.assert_array_equal(got, want)
     assert 5 <= n_fish <= 15
