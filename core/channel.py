@@ -55,6 +55,8 @@ import numpy as np
 import zmq
 import zmq.utils.z85  # explicit: `import zmq` alone does not load it (a client-only process failed)
 
+from core.validate import json_nesting_exceeds
+
 DEFAULT_ADDRESS = "tcp://127.0.0.1:47800"
 MAX_BINS = 400
 MAX_BEAMS = 256
@@ -63,6 +65,11 @@ TOPIC_FRAME = b"F"
 MIN_KEY_BYTES = 16
 #: Largest command the core parses, bytes; a longer one is answered with an error ack unread.
 MAX_COMMAND_BYTES = 16 * 1024
+#: Deepest nesting of arrays and objects in a command the core decodes; a deeper one is
+#: refused ("command is nested too deeply") before it is decoded. A command nests 3 deep at
+#: most (``{"op": "ident", "plan": {...}}``); the decoder's own limit was its recursion
+#: limit, ~1000, reached only after building as many lists.
+MAX_COMMAND_DEPTH = 32
 #: Largest message libzmq accepts on the command socket at all; a peer sending more is
 #: disconnected by libzmq before the bytes reach Python.
 MAX_WIRE_BYTES = 64 * 1024
@@ -365,12 +372,15 @@ def decode_frame(msg: bytes) -> FramePacket:
 def parse_command(body: bytes) -> tuple[dict | None, str | None]:
     """Parse one command message: ``(command, None)`` or ``(None, reason refused)``.
 
-    Never raises, for any byte string: a message over :data:`MAX_COMMAND_BYTES`, one that is
-    not UTF-8 JSON, one nested too deeply for the parser, and one that is not an object with a
-    string ``op`` each get a reason naming what was wrong.
+    Never raises, for any byte string: a message over :data:`MAX_COMMAND_BYTES`, one nested
+    deeper than :data:`MAX_COMMAND_DEPTH` (both checked in that order before it is decoded),
+    one that is not UTF-8 JSON, and one that is not an object with a string ``op`` each get a
+    reason naming what was wrong.
     """
     if len(body) > MAX_COMMAND_BYTES:
         return None, f"command is {len(body)} bytes; the limit is {MAX_COMMAND_BYTES}"
+    if json_nesting_exceeds(body, MAX_COMMAND_DEPTH):
+        return None, "command is nested too deeply"
     try:
         cmd = json.loads(body)
     except RecursionError:

@@ -14,6 +14,7 @@ refused. Text typed at an edge (a console entry, a command-line flag) is convert
 from __future__ import annotations
 
 import math
+import re
 from typing import Any, Iterable
 
 import numpy as np
@@ -161,6 +162,51 @@ def frame_every(key: str, value: Any) -> int:
             raise ParameterError(f"{key}: {_shown(value)} is not a whole number "
                                  "(every Nth frame; 0 = none)") from None
     return integer(key, value, 0, None)
+
+
+# ---------------------------------------------------------------------------- messages
+#: a JSON string (its escapes included), or an unterminated one to the end of the text
+_JSON_STRING = re.compile(rb'"(?:[^"\\]|\\.)*"?', re.S)
+#: every byte but the four brackets (deleted by ``bytes.translate``)
+_NOT_BRACKETS = bytes(b for b in range(256) if b not in b"[]{}")
+#: an opening bracket -> +1, a closing one -> -1 (as int8)
+_BRACKET_STEP = bytes.maketrans(b"[{]}", b"\x01\x01\xff\xff")
+
+
+def json_nesting_exceeds(body: bytes, limit: int) -> bool:
+    """Whether the JSON text ``body`` nests arrays and objects more than ``limit`` deep.
+
+    Read before the text is decoded, so that a hostile message (``[`` a thousand times) is
+    refused for what it is without the decoder building and unwinding a thousand lists. The
+    depth is the largest count of ``[`` and ``{`` open at once, brackets inside strings (their
+    escapes read as JSON reads them; an unterminated string runs to the end) not counted; a
+    closing bracket closes whichever is open (a mismatch is the decoder's to refuse). Any text
+    the decoder would nest deeper than ``limit`` is found, whatever follows the point where
+    it does; a text with no more than ``limit`` opening brackets is answered by counting them.
+
+    Parameters
+    ----------
+    body : bytes
+        The message as received (UTF-8 JSON; no byte of a multi-byte UTF-8 character is a
+        bracket or a quote).
+    limit : int
+        The deepest nesting allowed (>= 0).
+
+    Returns
+    -------
+    bool
+        True when some point of ``body`` is inside more than ``limit`` arrays and objects.
+    """
+    if body.count(b"[") + body.count(b"{") <= limit:
+        return False
+    if b'"' in body:
+        body = _JSON_STRING.sub(b"", body)
+    steps = body.translate(_BRACKET_STEP, _NOT_BRACKETS)
+    if len(steps) <= limit:
+        return False
+    if steps[:limit + 1] == b"\x01" * (limit + 1):   # opened limit + 1 deep at once
+        return True
+    return int(np.frombuffer(steps, np.int8).cumsum(dtype=np.int64).max()) > limit
 
 
 # ---------------------------------------------------------------------------- command-line options

@@ -48,6 +48,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+from collections import deque
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
@@ -81,6 +82,11 @@ FAULT_KINDS: dict[str, dict[str, _Spec]] = {
     "console_disconnect": {},
     "command_flood": {"rate_hz": (1.0, 1e5, 20000.0, "Hz"), "clients": (1, 64, 4, "int")},
 }
+#: the flood's messages that never change (:meth:`FaultInjector._flood_message`): 2 kB
+#: nested 1000 deep, an unknown op, an x_d inside the standoff
+FLOOD_NESTED = b"[" * 1000 + b"]" * 1000
+FLOOD_UNKNOWN_OP = json.dumps({"op": "launch"}).encode()
+FLOOD_X_D = json.dumps({"op": "set", "key": "x_d", "value": 0.3}).encode()
 COMMON_KEYS = ("kind", "start_s", "duration_s", "rearm_after_s")
 REARM_TRIES = 10
 #: the kinds that drop or alter samples (:meth:`FaultInjector.filter`): a sample at a time none
@@ -199,7 +205,9 @@ class FaultInjector:
         self._surge_on: set[int] = set()
         self._rearm: dict[int, int] = {}
         self._buckets = _TokenBuckets(self.budget.rate_hz, self.budget.burst)
-        self._queues: dict[int, list[bytes]] = {}
+        self._queues: dict[int, deque[bytes]] = {}
+        #: (kx, its harmless set message): made again only when the gains' kx is another float
+        self._kx_message: tuple[Any, bytes] = (None, b"")
         self._vehicle_faults = any(f.kind in ("thruster", "current_surge") for f in self.faults)
         #: [start, end) of each fault that drops or alters samples (Fault.active's window)
         self._sample_windows = tuple((f.start_s, f.end_s) for f in self.faults
@@ -400,17 +408,20 @@ class FaultInjector:
         """The n-th message of a flood: hostile and harmless in turn."""
         kind = n % 5
         if kind == 0:
-            return b"[" * 1000 + b"]" * 1000
+            return FLOOD_NESTED
         if kind == 1:
             return bytes(self.rng.integers(0, 256, 64, dtype=np.uint8))
         if kind == 2:
-            return json.dumps({"op": "launch"}).encode()
+            return FLOOD_UNKNOWN_OP
         if kind == 3:
-            return json.dumps({"op": "set", "key": "x_d", "value": 0.3}).encode()
+            return FLOOD_X_D
         kx = engine.follower.gains.kx
-        return json.dumps({"op": "set", "key": "kx", "value": kx}).encode()
+        if kx is not self._kx_message[0]:   # the same float object: the same text
+            self._kx_message = (kx, json.dumps({"op": "set", "key": "kx", "value": kx}).encode())
+        return self._kx_message[1]
 
     def _flood(self, engine: Any, t: float, floods: list) -> None:
+        from core.channel import parse_command
         st = self.stats
         for f in floods:
             self._flood_acc += f.params["rate_hz"] * engine.config.period_s
@@ -419,7 +430,9 @@ class FaultInjector:
             nc = f.params["clients"]
             queues = self._queues
             for j in range(n_new):
-                q = queues.setdefault(j % nc, [])
+                q = queues.get(j % nc)
+                if q is None:
+                    q = queues[j % nc] = deque()
                 st["commands_sent"] += 1
                 if len(q) >= QUEUE_LIMIT:
                     st["commands_lost_queue_full"] += 1
@@ -440,11 +453,10 @@ class FaultInjector:
             c = clients[self._rr % len(clients)]
             self._rr += 1
             q = self._queues[c]
-            body = q.pop(0)
+            body = q.popleft()
             served += 1
             if not q:
                 clients.remove(c)
-            from core.channel import parse_command
             cmd, error = parse_command(body)
             if error is not None:
                 st["commands_refused"] += 1

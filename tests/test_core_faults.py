@@ -20,8 +20,8 @@ from pathlib import Path
 import pytest
 import zmq
 
-from core.channel import (MAX_COMMAND_BYTES, CommandBudget, CommandTimeout, CoreClient, CoreServer,
-                          parse_command, read_authkey)
+from core.channel import (MAX_COMMAND_BYTES, MAX_COMMAND_DEPTH, CommandBudget, CommandTimeout, CoreClient,
+                          CoreServer, parse_command, read_authkey)
 from core.server import free_port_pair, start_core_process
 from helpers import wait_for
 
@@ -94,6 +94,20 @@ def test_parse_command_names_what_is_wrong_and_never_raises():
     big = json.dumps({"op": "set", "pad": "x" * MAX_COMMAND_BYTES}).encode()
     assert parse_command(big)[1] == f"command is {len(big)} bytes; the limit is {MAX_COMMAND_BYTES}"
     assert parse_command(b'{"op": "arm", "id": 4}') == ({"op": "arm", "id": 4}, None)
+
+
+def test_a_command_nested_past_the_depth_bound_is_refused_undecoded_and_one_within_it_decodes():
+    inner = MAX_COMMAND_DEPTH - 2   # inside the command's object and its values
+    deep = b'{"op": "set", "values": {"kx": ' + b"[" * inner + b"]" * inner + b"}}"
+    cmd, error = parse_command(deep)   # MAX_COMMAND_DEPTH deep: decoded (the engine refuses the value)
+    assert error is None and cmd["op"] == "set"
+    deeper = deep.replace(b"[", b"[[", 1).replace(b"]", b"]]", 1)
+    assert parse_command(deeper) == (None, "command is nested too deeply")
+    # what is too deep is refused as such before its other faults (not JSON after the brackets)
+    assert parse_command(b"[" * (MAX_COMMAND_DEPTH + 1) + b"x") == (None, "command is nested too deeply")
+    # brackets inside a string are text, not depth
+    text = json.dumps({"op": "set", "key": "[" * 100, "value": 1}).encode()
+    assert parse_command(text) == ({"op": "set", "key": "[" * 100, "value": 1}, None)
 
 
 def test_2kb_of_nested_json_is_refused_and_the_core_keeps_steering(tmp_path):

@@ -2,11 +2,15 @@
 in range; every message names the key)."""
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
-from core.validate import (ParameterError, bounded, choice, flag, integer, number, parse_number,
-                           positive, text, vector)
+from core.validate import (ParameterError, bounded, choice, flag, integer, json_nesting_exceeds, number,
+                           parse_number, positive, text, vector)
 
 
 @pytest.mark.parametrize("value, message", [
@@ -98,3 +102,40 @@ def test_an_integer_beyond_the_float_range_is_refused_in_a_short_message():
         integer("seed", huge, 0)
     with pytest.raises(ParameterError, match=r"^x_d: 'x{36}\.\.\. is not a number$"):
         number("x_d", "x" * 1_000_000)
+
+
+# ---------------------------------------------------------------------------- json_nesting_exceeds
+def _decoded_depth(v) -> int:
+    """The independent reference: the nesting of the value json decoded (a scalar 0)."""
+    if isinstance(v, dict):
+        return 1 + max((_decoded_depth(x) for x in v.values()), default=0)
+    if isinstance(v, list):
+        return 1 + max((_decoded_depth(x) for x in v), default=0)
+    return 0
+
+
+_TRICKY_TEXT = st.text(alphabet='[]{}"\\ab\u00e9\u4e16', max_size=6)
+_JSON_VALUES = st.recursive(st.none() | st.integers() | _TRICKY_TEXT,
+                            lambda inner: st.lists(inner, max_size=3)
+                            | st.dictionaries(_TRICKY_TEXT, inner, max_size=3), max_leaves=40)
+
+
+@settings(max_examples=300, deadline=None)
+@given(value=_JSON_VALUES, limit=st.integers(0, 6))
+def test_json_nesting_exceeds_agrees_with_the_decoded_depth_brackets_in_strings_not_counted(value, limit):
+    body = json.dumps(value, ensure_ascii=False).encode()
+    assert json_nesting_exceeds(body, limit) == (_decoded_depth(json.loads(body)) > limit)
+
+
+def test_json_nesting_exceeds_finds_what_the_decoder_cannot_nest_and_reads_no_string_as_depth():
+    # the command flood's 2 kB: 1000 lists deep, more than json.loads itself can decode
+    with pytest.raises(RecursionError):
+        json.loads(b"[" * 1000 + b"]" * 1000)
+    assert json_nesting_exceeds(b"[" * 1000 + b"]" * 1000, 32)
+    assert json_nesting_exceeds(b"[" * 33, 32)                         # never closed: still 33 deep
+    assert json_nesting_exceeds(b"[" * 20 + b'{"a":' * 13 + b"1", 32)   # mixed, past the limit later
+    assert not json_nesting_exceeds(b"[" * 32 + b"]" * 32, 32)
+    assert not json_nesting_exceeds(b"[]" * 8000, 32)                  # many, never deep
+    assert not json_nesting_exceeds(b'{"op": "set", "key": "' + b"[" * 100 + b'"}', 32)
+    assert not json_nesting_exceeds(b'{"op": "' + b"[" * 100, 32)        # an unterminated string
+    assert not json_nesting_exceeds(b'{"a\\"' + b"[" * 40 + b'": 1}', 32)  # an escaped quote
