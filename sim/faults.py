@@ -45,6 +45,7 @@ only while a fault is active, so a scenario without faults draws nothing from it
 """
 from __future__ import annotations
 
+import bisect
 import dataclasses
 import json
 import math
@@ -212,6 +213,15 @@ class FaultInjector:
         #: [start, end) of each fault that drops or alters samples (Fault.active's window)
         self._sample_windows = tuple((f.start_s, f.end_s) for f in self.faults
                                      if f.kind in SAMPLE_KINDS)
+        #: every fault's start and end: which faults are on changes only where t crosses one
+        self._edges = sorted({e for f in self.faults for e in (f.start_s, f.end_s)})
+        #: kind -> (lo, hi, the faults of that kind on): the same for every t in [lo, hi)
+        self._on_at: dict[str, tuple[float, float, tuple[Fault, ...]]] = {}
+        self._thr_seen: tuple | None = None      # before_step's last thruster faults on
+        self._surge_seen: tuple | None = None    # ... and current surges on
+        #: (index, fault, first re-arm time, end of the operator's tries) of the re-arming faults
+        self._rearms = tuple((i, f, f.end_s + f.rearm_after_s, f.end_s + f.rearm_after_s + REARM_TRIES * 1.0)
+                             for i, f in enumerate(self.faults) if f.rearm_after_s is not None)
         self._flood_acc = 0.0
         self._rr = 0
         #: counters: samples dropped / altered, commands by fate, decode errors, re-arms
@@ -221,12 +231,26 @@ class FaultInjector:
                       "commands_waiting_max": 0, "rearms": 0, "frames_cluttered": 0}
 
     # ------------------------------------------------------------------ which are on
-    def _on(self, kind: str, t: float):
-        return [f for f in self.faults if f.kind == kind and f.active(t)]
+    def _on(self, kind: str, t: float) -> tuple[Fault, ...]:
+        """The faults of ``kind`` active at ``t`` (:meth:`Fault.active`), found again only when
+        ``t`` is outside the last answer's span between two faults' edges (which faults are
+        on changes only at a start or an end): the same tuple for every t of a span."""
+        got = self._on_at.get(kind)
+        if got is not None and got[0] <= t < got[1]:
+            return got[2]
+        edges = self._edges
+        i = bisect.bisect_right(edges, t)
+        lo = edges[i - 1] if i else -math.inf
+        hi = edges[i] if i < len(edges) else math.inf
+        on = tuple(f for f in self.faults if f.kind == kind and f.active(t))
+        if lo <= t < hi:   # (a NaN time is judged alone)
+            self._on_at[kind] = (lo, hi, on)
+        return on
 
     def disconnected(self, device: str, t: float) -> bool:
         """True while an ``unplugged`` fault has ``device`` off."""
-        return any(f.params["device"] == device for f in self._on("unplugged", t))
+        on = self._on("unplugged", t)
+        return bool(on) and any(f.params["device"] == device for f in on)
 
     def commands_blocked(self, t: float) -> bool:
         """True while a ``console_disconnect`` fault is on (nothing arrives on the channel)."""
@@ -357,23 +381,29 @@ class FaultInjector:
         """Set the thruster and current faults active at ``t`` on the simulator."""
         if not self._vehicle_faults:
             return
-        gain, stuck, value = np.ones(4), np.zeros(4, bool), np.zeros(4)
-        any_thr = False
-        for i, f in enumerate(self.faults):
-            if f.kind != "thruster":
-                continue
-            if not f.active(t):
-                self._thr_state.pop(i, None)
-                continue
-            any_thr = True
-            ax = AXES.index(f.params["axis"])
-            if f.params["mode"] == "weak":
-                gain[ax] *= f.params["gain"]
-            else:
-                held = self._thr_state.setdefault(i, float(sim.thrust_target[ax]))
-                stuck[ax], value[ax] = True, held
-        sim.set_thruster_fault(gain, stuck, value) if any_thr else sim.set_thruster_fault()
-        surge = [f for f in self._on("current_surge", t)]
+        # set on the simulator when the thruster faults on change: while the same are on, the
+        # gains are the same and a stuck thruster holds what it had when its fault began
+        thr = self._on("thruster", t)
+        if thr is not self._thr_seen:
+            self._thr_seen = thr
+            gain, stuck, value = np.ones(4), np.zeros(4, bool), np.zeros(4)
+            for i, f in enumerate(self.faults):
+                if f.kind != "thruster":
+                    continue
+                if f not in thr:
+                    self._thr_state.pop(i, None)
+                    continue
+                ax = AXES.index(f.params["axis"])
+                if f.params["mode"] == "weak":
+                    gain[ax] *= f.params["gain"]
+                else:
+                    held = self._thr_state.setdefault(i, float(sim.thrust_target[ax]))
+                    stuck[ax], value[ax] = True, held
+            sim.set_thruster_fault(gain, stuck, value) if thr else sim.set_thruster_fault()
+        surge = self._on("current_surge", t)
+        if surge is self._surge_seen:
+            return
+        self._surge_seen = surge
         key = {id(f) for f in surge}
         if key != self._surge_on:
             self._surge_on = key
@@ -389,10 +419,10 @@ class FaultInjector:
         floods = self._on("command_flood", t)
         if floods or any(self._queues.values()):
             self._flood(engine, t, floods)
-        for i, f in enumerate(self.faults):
-            if f.rearm_after_s is None or t < f.end_s + f.rearm_after_s:
+        for i, f, t_first, t_over in self._rearms:
+            if t < t_first:
                 continue
-            if t >= f.end_s + f.rearm_after_s + REARM_TRIES * 1.0:
+            if t >= t_over:
                 continue   # the operator's 10 s are over: a later FAILSAFE is not this fault's
             tries = self._rearm.get(i, 0)
             if tries >= REARM_TRIES or engine.mode != "FAILSAFE":
