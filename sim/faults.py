@@ -209,6 +209,7 @@ class FaultInjector:
         self._queues: dict[int, deque[bytes]] = {}
         #: (kx, its harmless set message): made again only when the gains' kx is another float
         self._kx_message: tuple[Any, bytes] = (None, b"")
+        self._has_flood = any(f.kind == "command_flood" for f in self.faults)
         self._vehicle_faults = any(f.kind in ("thruster", "current_surge") for f in self.faults)
         #: [start, end) of each fault that drops or alters samples (Fault.active's window)
         self._sample_windows = tuple((f.start_s, f.end_s) for f in self.faults
@@ -416,9 +417,10 @@ class FaultInjector:
     # ------------------------------------------------------------------ command path
     def on_tick(self, engine: Any, t: float) -> None:
         """After an engine tick: the command flood's share of this tick, and re-arms due."""
-        floods = self._on("command_flood", t)
-        if floods or any(self._queues.values()):
-            self._flood(engine, t, floods)
+        if self._has_flood:
+            floods = self._on("command_flood", t)
+            if floods or any(self._queues.values()):
+                self._flood(engine, t, floods)
         for i, f, t_first, t_over in self._rearms:
             if t < t_first:
                 continue

@@ -167,3 +167,28 @@ def test_depth_spikes_of_1m_are_refused_and_depth_error_stays_under_1cm(runs):
     # the fusion's depth gate (core.fusion): without it the same run held 10.4 cm of error
     s = runs["depth_spikes"]
     assert s["ez_max_m"] < 0.01, s["ez_max_m"]
+
+
+def test_which_faults_are_on_is_each_faults_window_at_any_time_in_any_order_edges_included():
+    """The injector remembers which faults are on between two faults' edges: asked at every
+    edge, just before it and between, forwards, backwards and shuffled, it answers as each
+    fault's own [start, start + duration) does."""
+    import numpy as np
+
+    from sim.faults import FaultInjector
+    tables = [{"kind": "unplugged", "start_s": 10.0, "duration_s": 5.0, "device": "dvl"},
+              {"kind": "unplugged", "start_s": 12.5, "duration_s": 0.25, "device": "gyro"},
+              {"kind": "console_disconnect", "start_s": 15.0, "duration_s": 3.0},
+              {"kind": "unplugged", "start_s": 14.0, "duration_s": 6.0, "device": "dvl"}]
+    faults = parse_faults(tables, 60.0)
+    edges = sorted({e for f in faults for e in (f.start_s, f.end_s)})
+    times = [0.0, 60.0] + [float(x) for e in edges for x in (e, np.nextafter(e, -np.inf), e + 0.1)]
+    rng = np.random.default_rng(3)
+    for order in (sorted(times), sorted(times, reverse=True), [times[i] for i in rng.permutation(len(times))]):
+        inj = FaultInjector(faults, np.random.default_rng(0))
+        for t in order:
+            for dev in ("dvl", "gyro", "depth"):
+                want = any(f.kind == "unplugged" and f.params["device"] == dev and f.start_s <= t < f.end_s
+                           for f in faults)
+                assert inj.disconnected(dev, t) is want, (dev, t)
+            assert inj.commands_blocked(t) is (15.0 <= t < 18.0), t
