@@ -66,9 +66,9 @@ MIN_KEY_BYTES = 16
 #: Largest command the core parses, bytes; a longer one is answered with an error ack unread.
 MAX_COMMAND_BYTES = 16 * 1024
 #: Deepest nesting of arrays and objects in a command the core decodes; a deeper one is
-#: refused ("command is nested too deeply") before it is decoded. A command nests 3 deep at
-#: most (``{"op": "ident", "plan": {...}}``); the decoder's own limit was its recursion
-#: limit, ~1000, reached only after building as many lists.
+#: #: refused ("command is nested too deeply") before it is decoded. The operator's commands
+#: nest a few deep (``{"op": "ident", "plan": {...}}``); the decoder's own limit was its
+#: recursion limit, ~1000 lists deep, reached only after building them all.
 MAX_COMMAND_DEPTH = 32
 #: Largest message libzmq accepts on the command socket at all; a peer sending more is
 #: disconnected by libzmq before the bytes reach Python.
