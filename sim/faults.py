@@ -98,6 +98,12 @@ SAMPLE_KINDS = frozenset({"unplugged", "sonar_blackout", "clutter_storm", "dvl_l
 _DEVICE_OF = {DvlSample: "dvl", GyroSample: "gyro", AttitudeSample: "attitude",
               DepthSample: "depth", SonarFrame: "sonar", SonarDetection: "sonar",
               SonarBeam: "sonar"}
+#: a sample's type -> the kinds besides its device's ``unplugged`` that drop or alter it
+#: (:meth:`FaultInjector._one`); a sample of another type passes every fault as it is
+_KINDS_OF = {DvlSample: ("dvl_lock_loss",), GyroSample: ("gyro_invalid", "serial_garbage"),
+             AttitudeSample: (), DepthSample: ("depth_spikes",),
+             SonarFrame: ("sonar_blackout", "clutter_storm"),
+             SonarDetection: ("sonar_blackout", "clutter_storm"), SonarBeam: ("sonar_blackout",)}
 
 
 @dataclass(frozen=True, slots=True)
@@ -211,9 +217,12 @@ class FaultInjector:
         self._kx_message: tuple[Any, bytes] = (None, b"")
         self._has_flood = any(f.kind == "command_flood" for f in self.faults)
         self._vehicle_faults = any(f.kind in ("thruster", "current_surge") for f in self.faults)
-        #: [start, end) of each fault that drops or alters samples (Fault.active's window)
-        self._sample_windows = tuple((f.start_s, f.end_s) for f in self.faults
-                                     if f.kind in SAMPLE_KINDS)
+        #: a sample's type -> [start, end) of each fault that may drop or alter a sample of
+        #: that type (Fault.active's window)
+        self._windows_of = {typ: tuple((f.start_s, f.end_s) for f in self.faults
+                                       if f.kind in kinds or (f.kind == "unplugged"
+                                                              and f.params["device"] == _DEVICE_OF[typ]))
+                            for typ, kinds in _KINDS_OF.items()}
         #: every fault's start and end: which faults are on changes only where t crosses one
         self._edges = sorted({e for f in self.faults for e in (f.start_s, f.end_s)})
         #: kind -> (lo, hi, the faults of that kind on): the same for every t in [lo, hi)
@@ -262,15 +271,15 @@ class FaultInjector:
         """The samples as the engine receives them under the faults active at each one's time."""
         if not self.faults:
             return samples
-        windows = self._sample_windows
+        windows_of = self._windows_of
         out = []
         for s in samples:
             t = s.t
-            for t0, t1 in windows:
+            for t0, t1 in windows_of.get(type(s), ()):
                 if t0 <= t < t1:   # a fault that may drop or alter it is on: judged in full
                     out.extend(self._one(s))
                     break
-            else:   # none on (or no time to be on at): as it is, as _one would give it
+            else:   # none on for its type (or no time to be on at): as _one would give it
                 out.append(s)
         return out
 

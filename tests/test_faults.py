@@ -192,3 +192,30 @@ def test_which_faults_are_on_is_each_faults_window_at_any_time_in_any_order_edge
                            for f in faults)
                 assert inj.disconnected(dev, t) is want, (dev, t)
             assert inj.commands_blocked(t) is (15.0 <= t < 18.0), t
+
+
+def test_a_sample_passes_a_fault_of_another_device_as_it_is_and_one_of_its_own_judged_as_before():
+    """The injector judges a sample in full only while a fault that can drop or alter its type
+    is on: under each kind of sample fault, a batch of every type of sample, inside the
+    window and outside, comes out as judging every sample in full gives it (the same samples,
+    the same draws from the outliers stream, the same counters)."""
+    import numpy as np
+
+    from core.messages import AttitudeSample, DepthSample, DvlSample, GyroSample, SonarDetection
+    from sim.faults import SAMPLE_KINDS, FaultInjector
+    keys = {"unplugged": {"device": "depth"}, "depth_spikes": {"probability": 0.6, "magnitude_m": 1.0},
+            "serial_garbage": {"bytes_per_s": 2000.0, "flip_probability": 0.01},
+            "clutter_storm": {"blobs": 40, "size_m": 1.0}}
+    for kind in sorted(SAMPLE_KINDS):
+        faults = parse_faults([{"kind": kind, "start_s": 1.0, "duration_s": 1.0, **keys.get(kind, {})}], 10.0)
+        batch = [smp for t in np.arange(0.5, 2.5, 0.01).tolist()
+                 for smp in (DvlSample(t, 0.1, 0.0, 0.0, altitude=3.0), GyroSample(t, 0.02),
+                             AttitudeSample(t, 0.0, 0.0, 0.1), DepthSample(t, 1.0),
+                             SonarDetection(t=t, x=2.0, psi=0.0, points=200, inliers=180))]
+        inj, ref = (FaultInjector(faults, np.random.default_rng(5)) for _ in range(2))
+        got = inj.filter(batch)
+        want = [x for smp in batch for x in ref._one(smp)]   # every sample judged in full
+        # (a SonarDetection compares by identity: compared by its fields' repr)
+        assert list(map(repr, got)) == list(map(repr, want)) and inj.stats == ref.stats, kind
+        assert inj.rng.random() == ref.rng.random(), kind
+        assert list(map(repr, got)) != list(map(repr, batch)), f"{kind}: the fault changed nothing"
