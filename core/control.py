@@ -45,6 +45,7 @@ from core.blas import gemv
 from core.fossen import (SONAR_LEVER_ARM, J1_nb, J1_rows_nb, coriolis_matrix, damping_matrix,
                          restoring_forces, rigid_body_mass, wrap, wrap_nb)
 from core.fusion import along_wall_rate
+from core.tuning import segment_update
 from core.validate import ParameterError, bounded as _bounded, number as _number
 
 ACTUATED = (0, 1, 2, 5)  # rows/DOFs u, v, w, r of the 6-DOF model
@@ -718,22 +719,31 @@ def law_constants(model: NominalModel, gains: Gains, lever_x: float, v_max: floa
 
 #: the compiled tick's one signature (given: a caller's int converts, nothing compiles again
 #: in the control loop): the state and setpoint floats, the integrators' arrays, the law's
-#: constants, dt, the three arrays it writes
+#: constants, dt, the three arrays it writes, the tuning journal's segment, the tick's time
+#: for it and whether the thrust is sent
 _TICK_SIGNATURE = ("(" + ", ".join(["float64"] * 13) + ", float64[::1], float64[::1], "
                    "boolean[::1], float64[::1], float64, float64[::1], float64[::1], "
-                   "float64[::1])")
+                   "float64[::1], float64[:, ::1], float64, boolean)")
+
+#: the segment :func:`control_tick` is handed when no journal takes the tick (never written:
+#: its ``seg_t`` is then NaN)
+NO_SEGMENT = np.zeros((5, 12))
 
 
 @njit(_TICK_SIGNATURE, cache=True)
 def control_tick(x: float, psi: float, z: float, phi: float, theta: float, u: float, v: float,
                  w: float, r: float, x_d: float, z_d: float, psi_d: float, ydot_d: float,
                  I: np.ndarray, fi: np.ndarray, sat: np.ndarray, law: np.ndarray, dt: float,
-                 tau: np.ndarray, tau_raw: np.ndarray, f_I: np.ndarray):
+                 tau: np.ndarray, tau_raw: np.ndarray, f_I: np.ndarray, seg: np.ndarray,
+                 seg_t: float, thrust_on: bool):
     """One control tick's laws from the estimated state, in the order :meth:`WallFollower.step`
     applies them: the errors (the {I} distance and depth errors, the wrapped yaw error, the
     vehicle's along-wall speed error: :func:`core.fusion.along_wall_rate`), eq. 7, its rate,
     both moved to CO, eq. 8 plus the integral force of the ticks before, saturation; then the
-    integrators advance (:func:`integral_action`, when ``dt > 0``).
+    integrators advance (:func:`integral_action`, when ``dt > 0``); then, when ``seg_t`` is a
+    time, the tick taken into the tuning journal's open segment (:func:`core.tuning.segment_update`:
+    the errors as the engine reports them, the thrust sent, the saturation), so that the
+    engine's steady tick makes one compiled call for its law and its journal, not two.
 
     Parameters
     ----------
@@ -759,6 +769,15 @@ def control_tick(x: float, psi: float, z: float, phi: float, theta: float, u: fl
     f_I : ndarray, shape (3,)
         Written: the integral force this tick's command carries, ``-fi`` before the update,
         {I}, N.
+    seg : ndarray, shape (5, 12)
+        The tuning journal's open segment (``core.tuning._Segment.stats``), updated when
+        ``seg_t`` is not NaN (else untouched: :data:`NO_SEGMENT`).
+    seg_t : float
+        The tick's time for the journal, s; NaN: the journal is not taken here.
+    thrust_on : bool
+        The engine sends this tick's thrust (armed, a mode that flies): the journal takes
+        ``tau`` when it is also finite, else zero thrust (what the engine's tick then sends:
+        its own check of the same values, :meth:`core.engine.Engine.tick`).
 
     Returns
     -------
@@ -802,6 +821,12 @@ def control_tick(x: float, psi: float, z: float, phi: float, theta: float, u: fl
     sat[0], sat[1], sat[2] = saturated[0], saturated[1], saturated[2]
     if dt > 0.0:
         integral_action(I, fi, sat, (e_x, e_ydot, e_z), dt, k_i, tau_max, (True, True, True))
+    if not math.isnan(seg_t):   # the tick into the journal's segment, as the engine sends it
+        sent = tau
+        if not (thrust_on and math.isfinite(tau[0]) and math.isfinite(tau[1])
+                and math.isfinite(tau[2]) and math.isfinite(tau[3])):
+            sent = np.zeros(4)
+        segment_update(seg, seg_t, x - x_d, math.degrees(e_psi), e_z, e_ydot, sent, flags != 0)
     return flags, x - x_d, e_psi, e_z, e_ydot, nu_d, nu_d_dot
 
 
@@ -1067,13 +1092,17 @@ class WallFollower:
 
     def tick(self, x: float, psi: float, z: float, phi: float, theta: float, u: float,
              v: float, w: float, r: float, dt: float = 0.0, x_d: float | None = None,
-             z_d: float | None = None, ydot_d: float | None = None) -> tuple:
+             z_d: float | None = None, ydot_d: float | None = None,
+             segment: np.ndarray | None = None, t: float = math.nan,
+             thrust_on: bool = False) -> tuple:
         """One tick from the estimated state, as a tuple in the order of
         :class:`ControlOutput`'s fields (what :meth:`step` returns, without building it: the
         engine's tick reads this). ``x_d``, ``z_d``, ``ydot_d``: the setpoint's replaced for
         this tick only (the engine's hold-off distance, WALL END's along-wall speed, 0 for
         TOO NEAR; each within :data:`SETPOINT_BOUNDS` by its making: not checked again),
-        m, m, m/s. Other parameters as :meth:`step`."""
+        m, m, m/s. ``segment``, ``t``, ``thrust_on``: the tuning journal's open segment
+        that takes this tick at time ``t`` (s) in the same compiled call, with the thrust if
+        it is sent (:func:`control_tick`); None: no journal. Other parameters as :meth:`step`."""
         sp = self._setpoint
         k, g, m, v_max = self._k, self._gains, self._model, self.approach_speed_mps
         if k[0] is not g or k[2] is not m or k[3] != v_max:   # a change replaces them
@@ -1085,7 +1114,9 @@ class WallFollower:
         flags, e_x, e_psi, e_z, e_ydot, nu_d, nu_d_dot = control_tick(
             x, psi, z, phi, theta, u, v, w, r, sp.x_d if x_d is None else x_d,
             sp.z_d if z_d is None else z_d, sp.psi_d, sp.ydot_d if ydot_d is None else ydot_d,
-            self._I, self._fi, self._sat, k[4], dt, tau, tau_raw, f_I)
+            self._I, self._fi, self._sat, k[4], dt, tau, tau_raw, f_I,
+            NO_SEGMENT if segment is None else segment, math.nan if segment is None else t,
+            thrust_on)
         return (tau, tau_raw, SATURATION_FLAGS[flags], nu_d, nu_d_dot, e_x, e_psi, e_z, e_ydot,
                 f_I)
 

@@ -316,6 +316,11 @@ class TuningJournal:
         self._seg: _Segment | None = None
         self._first: dict | None = None
         self._objs: tuple = (None, None)
+        #: (setpoint, gains, the open segment's figures) as the last tick left them: a control
+        #: law that takes a tick into the journal in its own compiled call does so only while
+        #: the setpoint and gains in force are these (:func:`core.control.control_tick`; the
+        #: engine's ``_follow``), else the journal's :meth:`on_tick` takes the tick itself
+        self.law_segment: tuple = (None, None, None)
         self._errors_prev: dict = {}
         #: the step test: {"state": idle|holding|done|aborted, ...} (telemetry ``step``)
         self.step: dict = {"state": "idle"}
@@ -338,28 +343,36 @@ class TuningJournal:
         if self._seg is not None:   # (a recording made before the figures were one array)
             self._seg = _Segment.from_layout_before(self._seg)
         self._objs = (None, None)
+        self.law_segment = (None, None, None)
 
     # ------------------------------------------------------------------ per tick
     def on_tick(self, t: float, mode: str, setpoint: Any, gains: Any, errors: dict, tau: Any,
-                saturated: Any, fixes_rejected: int) -> dict | None:
+                saturated: Any, fixes_rejected: int, taken: bool = False) -> dict | None:
         """Take one tick. ``setpoint`` / ``gains``: the engine's Setpoint and Gains (their
-        ``as_dict``); ``errors``: the engine's errors dict. Returns a command for the engine
-        to apply (a step test's return) or None."""
+        ``as_dict``); ``errors``: the engine's errors dict. ``taken``: the tick's errors,
+        thrust and saturation were taken into the open segment already, by the control law's
+        compiled call (:attr:`law_segment`: only while this setpoint and these gains are the
+        ones the journal holds). Returns a command for the engine to apply (a step test's
+        return) or None."""
         if setpoint is not self._objs[0] or gains is not self._objs[1]:  # replaced on a change
             self._objs = (setpoint, gains)
             params = {**setpoint.as_dict(), **gains.as_dict()}
             if self._seg is None or any(abs(v - self._seg.params.get(k, math.inf)) > _EPS
                                         for k, v in params.items()):
                 self._new_segment(t, params, fixes_rejected)
-        # the tick into the segment (:func:`segment_update`, compiled): its errors (the axes
-        # of AXES by their ERROR_KEYS), thrust X, Y, Z, N and saturation flags (arrays or
-        # sequences of 4)
-        seg, get = self._seg, errors.get
+            self.law_segment = (setpoint, gains, self._seg.stats)
+        seg = self._seg
         seg.t_last = t
-        if type(tau) is not np.ndarray or tau.dtype is not _F8:   # (a sequence of 4)
-            tau = np.ascontiguousarray(tau, dtype=np.float64)
-        segment_update(seg.stats, t, get("e_x"), get("e_psi_deg"), get("e_z"), get("e_ydot"),
-                       tau, any(saturated.tolist() if hasattr(saturated, "tolist") else saturated))
+        if not taken:
+            # the tick into the segment (:func:`segment_update`, compiled): its errors (the
+            # axes of AXES by their ERROR_KEYS), thrust X, Y, Z, N and saturation flags
+            # (arrays or sequences of 4)
+            get = errors.get
+            if type(tau) is not np.ndarray or tau.dtype is not _F8:   # (a sequence of 4)
+                tau = np.ascontiguousarray(tau, dtype=np.float64)
+            segment_update(seg.stats, t, get("e_x"), get("e_psi_deg"), get("e_z"),
+                           get("e_ydot"), tau,
+                           any(saturated.tolist() if hasattr(saturated, "tolist") else saturated))
         seg.fixes1 = fixes_rejected
         cmd = self._watch_step(t, mode) if self.step.get("state") == "holding" else None
         if self._command is not None:   # an abort's return, made when a segment began

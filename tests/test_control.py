@@ -414,8 +414,8 @@ def test_compiled_laws_equal_their_numpy_form_to_the_bit():
     before replay exactly. (A plain float sum of the 6 x 6 products would differ in the
     last bit in about two cases of three: bench/bench_gemv_exact.py.)"""
     from core.actuator_monitor import surge_model_force
-    from core.control import (SATURATION_FLAGS, _J1T_times, control_tick, integral_force_at_co,
-                              law_constants)
+    from core.control import (NO_SEGMENT, SATURATION_FLAGS, _J1T_times, control_tick,
+                              integral_force_at_co, law_constants)
     from core.fossen import J1_of, J1_rows_nb, restoring_forces
     rng = np.random.default_rng(2512)
     base = NominalModel.from_params()
@@ -468,7 +468,8 @@ def test_compiled_laws_equal_their_numpy_form_to_the_bit():
         tau, tau_raw, f_used = np.empty(4), np.empty(4), np.empty(3)
         flags, e_x_op, e_psi_t, e_z_t, e_ydot, nd, ndd = control_tick(
             x, psi, z, phi, theta, u, v, w, r, x_d, z_d, psi_d, ydot_d, I, fi, sat_state,
-            law_constants(model, g, l, 0.0), 0.0, tau, tau_raw, f_used)
+            law_constants(model, g, l, 0.0), 0.0, tau, tau_raw, f_used, NO_SEGMENT, math.nan,
+            False)
         assert (e_x_op, e_psi_t, e_z_t) == (x - x_d, e_psi, e_z)
         assert e_ydot == float(R[1] @ np.array([u, v, w])) - ydot_d   # eq. 2's row, CO's
         sat = SATURATION_FLAGS[flags]
@@ -514,7 +515,7 @@ def test_compiled_integrators_equal_their_python_form_to_the_bit_over_a_run_of_t
     third of the runs, every axis' clamp reached: integrals and forces equal the Python
     integrators' after every tick, and the whole tick's command carries the force of the
     ticks before."""
-    from core.control import control_tick, integral_action, law_constants
+    from core.control import NO_SEGMENT, control_tick, integral_action, law_constants
     rng = np.random.default_rng(2525)
     model = NominalModel.from_params()
     tm = model.tau_max
@@ -543,7 +544,7 @@ def test_compiled_integrators_equal_their_python_form_to_the_bit_over_a_run_of_t
         flags, _, _, e_z, e_ydot, _, _ = control_tick(
             x, psi, z, 0.0, 0.0, 0.035 * math.sin(psi), 0.035 * math.cos(psi), 0.0, 0.0, x_d,
             z_d, 0.09, 0.025, I, fi, sat, law_constants(model, g, 0.35, 0.0), 0.02, tau,
-            tau_raw, f_I)
+            tau_raw, f_I, NO_SEGMENT, math.nan, False)
         e_x = -(x - x_d)
         assert e_z == z - z_d and e_ydot == pytest.approx(0.01, abs=1e-15)
         assert f_I.tolist() == (-fi_before).tolist()
@@ -642,3 +643,37 @@ def test_warm_loads_the_compiled_law_and_leaves_the_integrators_alone():
     at_import, integral_before, integral, same, I = json.loads(out.stdout.strip().splitlines()[-1])
     assert at_import and not integral_before and integral
     assert same and I == [0.15, 0.05, -0.1]
+
+
+def test_the_tick_taken_into_the_journal_is_the_thrust_sent_zero_when_off_or_not_finite():
+    """``control_tick`` handed the journal's segment (issue 25: the engine's law and journal
+    in one compiled call) takes the tick as ``core.tuning.segment_update`` takes what the
+    engine sends: its errors (e_psi in degrees), the thrust when it is sent, zero thrust when
+    it is not (disarmed) or when the law's thrust is not finite (a NaN distance), and the
+    saturation; with ``seg_t`` NaN the segment is untouched."""
+    from core.control import control_tick, law_constants
+    from core.tuning import BAND_BOUNDS, _Segment, segment_update
+    model, g = NominalModel.from_params(), Gains()
+    law = law_constants(model, g, 0.35, 0.0)
+
+    def segment():
+        return _Segment(0, 0.0, {}, {"x": 0.5}, "start", 0.0, BAND_BOUNDS.by_axis(), 0).stats
+
+    # 7.5 m too far (X saturated), yawed, deep, moving: thrust on, off, and a NaN distance
+    for x, thrust_on in ((10.0, True), (10.0, False), (math.nan, True)):
+        I, fi, sat = np.zeros(3), np.array([0.5, -0.2, 1.0]), np.zeros(3, bool)
+        seg, ref = segment(), segment()
+        tau, tau_raw, f_I = np.empty(4), np.empty(4), np.empty(3)
+        flags, e_x, e_psi, e_z, e_ydot, _, _ = control_tick(
+            x, 0.2, 0.9, 0.01, -0.02, 0.1, 0.05, 0.0, 0.01, 2.5, 0.75, 0.05, 0.2, I, fi, sat,
+            law, 0.02, tau, tau_raw, f_I, seg, 7.0, thrust_on)
+        finite = all(math.isfinite(v) for v in tau.tolist())
+        assert finite == (x == x) and (flags & 1) == (x == x)   # X clipped when finite
+        sent = tau if thrust_on and finite else np.zeros(4)
+        segment_update(ref, 7.0, e_x, math.degrees(e_psi), e_z, e_ydot, sent, flags != 0)
+        assert seg.tobytes() == ref.tobytes()
+        assert seg[4, 0] == 1.0 and (seg[4, 2] > 0.0) == (thrust_on and finite)
+        untouched = segment()
+        control_tick(x, 0.2, 0.9, 0.01, -0.02, 0.1, 0.05, 0.0, 0.01, 2.5, 0.75, 0.05, 0.2, I,
+                     fi, sat, law, 0.02, tau, tau_raw, f_I, untouched, math.nan, thrust_on)
+        assert untouched.tobytes() == segment().tobytes()

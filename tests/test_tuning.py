@@ -383,3 +383,64 @@ def test_a_segment_recorded_in_the_layout_before_restores_and_goes_on_to_the_sam
     row = j.telemetry()["segments"][-1]
     assert row["start_s"] == 10.0 and row["cause"] == "start"
     ref.check(row)
+
+
+def _journal_run(engine_cls):
+    """paper-calm in a 0.1 m/s current across the wall, armed, 64 s of lockstep with the
+    operator's changes (a gain, then a step test of x_d, a depth change during the next
+    one: aborted), the link disarmed by another station for 2 s (thrust off, the engine
+    still armed), re-armed; returns the engine and which ticks the law took into the
+    journal itself."""
+    from helpers import armed_in_a_current
+    taken = []
+    link, eng, _ = armed_in_a_current(engine_cls, "journal")
+    journal_on_tick = eng.tuning.on_tick
+
+    def counted(*a):
+        taken.append(a[-1])
+        return journal_on_tick(*a)
+    eng.tuning.on_tick = counted
+    run_lockstep(eng, link, 20.0)
+    assert eng.command({"op": "set", "key": "kx", "value": 0.9})["ok"]
+    run_lockstep(eng, link, 6.0)
+    assert eng.command({"op": "step", "key": "x_d", "size": 0.4, "hold_s": 8.0})["ok"]
+    run_lockstep(eng, link, 12.0)
+    assert eng.command({"op": "step", "key": "z_d", "size": 0.1, "hold_s": 8.0})["ok"]
+    run_lockstep(eng, link, 3.0)
+    assert eng.command({"op": "set", "key": "x_d", "value": 2.7})["ok"]
+    run_lockstep(eng, link, 9.0)
+    link.sim.armed = False   # disarmed by another station: no thrust, the core still armed
+    run_lockstep(eng, link, 2.0)
+    link.sim.armed = True
+    run_lockstep(eng, link, 12.0)
+    return eng, taken
+
+
+def test_the_law_taking_its_tick_into_the_journal_gives_the_figures_of_the_journal_alone():
+    """The control law's compiled call takes the tick into the open segment (issue 25,
+    core.control.control_tick) while the setpoint and gains are the journal's: over a run
+    with gain and setpoint changes, a step test returned and one aborted, thrust off for
+    2 s, in a current, every closed segment's row, the step results and the open segment's
+    figures equal, to the bit, those of the journal taking every tick itself (an engine
+    whose law is never handed the journal)."""
+    import math
+    from core.engine import Engine
+
+    class JournalAlone(Engine):
+        def _control(self, est):
+            self._journal_t = math.nan   # the law is not handed the journal: on_tick takes it
+            return super()._control(est)
+
+    fused, taken = _journal_run(Engine)
+    alone, taken_alone = _journal_run(JournalAlone)
+    assert not any(taken_alone) and len(taken) == len(taken_alone) == 3200
+    assert sum(taken) > 2000   # every tick on the wall but each change's first
+    assert [s["cause"] for s in fused.tuning.segments] == [
+        "start", "kx=0.9", "step x_d +0.4", "step return x_d", "step z_d +0.1", "x_d +0.2"]
+    assert fused.tuning._seg.cause == "step return z_d"
+    assert list(fused.tuning.segments) == list(alone.tuning.segments)
+    assert fused.tuning.step == alone.tuning.step and fused.tuning.step["state"] == "aborted"
+    assert fused.tuning._seg.stats.tobytes() == alone.tuning._seg.stats.tobytes()
+    assert fused.tuning.telemetry() == alone.tuning.telemetry()
+    # and the engines flew the same: the law's figures are the journal's business only
+    assert fused.tau.tolist() == alone.tau.tolist() and fused.t == alone.t

@@ -84,6 +84,7 @@ _perf_counter = time.perf_counter
 _isfinite = math.isfinite
 #: the zero thrust command's floats (the tick record's ``tau`` when zero thrust is sent)
 _ZERO4 = (0.0, 0.0, 0.0, 0.0)
+_NAN = math.nan
 
 
 class Engine(ModeLadder, ControlLaws, Perception, LostWall, Evasion, Ident, Watchdog,
@@ -146,6 +147,11 @@ class Engine(ModeLadder, ControlLaws, Perception, LostWall, Evasion, Ident, Watc
         self._sat_since: float | None = None
         self._sat_alerted = False
         self.errors = {"e_x": None, "e_psi_deg": None, "e_z": None, "e_ydot": None}
+        #: within a tick, between its thrust decision and its law: the tick's time for the
+        #: law to take the tick into the tuning journal (NaN otherwise, or once taken),
+        #: whether the tick's thrust is sent, and whether the law took the tick
+        #: (core.engine.laws._follow)
+        self._journal_t, self._thrust_on, self._journal_taken = math.nan, False, False
         #: the along-wall speed the last tick steered to, m/s (None: nothing held; _control)
         self.ydot_d_in_force: float | None = None
         #: SEARCHING's dead-reckoned position hold (core.station), None until station keeping
@@ -272,11 +278,17 @@ class Engine(ModeLadder, ControlLaws, Perception, LostWall, Evasion, Ident, Watc
         est = fu.propagate(t)
         self.estimate = est
         self._update_mode(t, est)
-        tau = self._control(est)
         ms = self.mode_state
         mode = ms.mode
-        if (not (ms.operator_armed and link.armed) or mode == DISARMED
-                or (mode == FAILSAFE and ms.failsafe.keep_clear != "hold")):
+        # whether this tick's thrust is sent: judged once, before the law (which changes
+        # neither the mode nor the arm), so that the law's compiled call can take the tick
+        # into the tuning journal as it is sent (_follow; it then sets _journal_taken)
+        thrust_on = False if (not (ms.operator_armed and link.armed) or mode == DISARMED or (
+            mode == FAILSAFE and ms.failsafe.keep_clear != "hold")) else True
+        self._journal_t, self._thrust_on, self._journal_taken = t, thrust_on, False
+        tau = self._control(est)
+        taken, self._journal_t = self._journal_taken, _NAN
+        if not thrust_on:
             tau, tau_f = np.zeros(4), _ZERO4  # disarmed (or a zero-thrust failsafe): zero thrust
         else:
             tau_f = tau.tolist()   # (the floats the tick record takes too)
@@ -306,7 +318,7 @@ class Engine(ModeLadder, ControlLaws, Perception, LostWall, Evasion, Ident, Watc
         self._saturation_alert(t)
         fo = self.follower
         back = self.tuning.on_tick(t, ms.mode, fo.setpoint, fo.gains, self.errors, tau,
-                                   self.saturated, self.fixes_rejected)
+                                   self.saturated, self.fixes_rejected, taken)
         if back is not None:  # a step test's return: a set command, recorded as any other
             self.command(back)
         comp = _perf_counter() - c0

@@ -14,6 +14,8 @@ from core.modes import FAILSAFE, Mode
 from core.station import StationHold
 from core.engine.telemetry import _finite
 
+_NAN = math.nan
+
 
 #: the map from mode to control law: mode -> the name of the engine's method that flies it
 CONTROL_LAWS = {
@@ -96,12 +98,24 @@ class ControlLaws:
         modes': eqs. 7-8 with their integral action (:class:`core.control.WallFollower`) on
         the estimate, the setpoint's x_d, z_d, ydot_d replaced by those given for this tick
         only; sets the tick's raw thrust, saturation, integral force and errors (``e_x``
-        against the operator's x_d). Returns tau (4,)."""
+        against the operator's x_d). Returns tau (4,).
+
+        Within the engine's tick (``_journal_t`` its time) and with the operator's x_d, the
+        tick is also taken into the tuning journal's open segment in the law's own compiled
+        call (:func:`core.control.control_tick`), with the thrust as the tick sends it
+        (``_thrust_on``; zero when it is not finite), while the setpoint and gains in force
+        are the ones the journal holds (:attr:`core.tuning.TuningJournal.law_segment`);
+        ``_journal_taken`` is then set (and ``_journal_t`` NaN: once a tick), and the
+        journal's ``on_tick`` takes the rest of the tick."""
         f = self.follower
+        sp, seg, t = f.setpoint, None, self._journal_t
+        if x_d is None and t == t:   # (t NaN: not within a tick, or taken)
+            ls = self.tuning.law_segment
+            if ls[0] is sp and ls[1] is f.gains:
+                seg, self._journal_t, self._journal_taken = ls[2], _NAN, True
         tau, self.tau_raw, self.saturated, _, _, e_x, e_psi, e_z, e_ydot, self.tau_i = f.tick(
             est.x, est.psi, est.z, est.phi, est.theta, est.u, est.v, est.w, est.r,
-            self.config.period_s, x_d, z_d, ydot_d)
-        sp = f.setpoint
+            self.config.period_s, x_d, z_d, ydot_d, seg, t, self._thrust_on)
         self.ydot_d_in_force = sp.ydot_d if ydot_d is None else float(ydot_d)
         self.errors = {"e_x": e_x if x_d is None else float(est.x - sp.x_d),   # (x - x_d)
                        "e_psi_deg": math.degrees(e_psi), "e_z": e_z, "e_ydot": e_ydot}

@@ -92,6 +92,12 @@ NOT_STATE: dict[str, dict[str, tuple[str, str]]] = {
         "_report_link": (CONFIG, "wiring: the link whose optional report was looked up"),
         "_report_to": (CONFIG, "wiring: that link's report method, or None"),
         "_report_error": (EPHEMERAL, "the last failure of the link's report (display)"),
+        "_journal_t": (EPHEMERAL, "within a tick only: its time for the law to take it into "
+                                  "the tuning journal (NaN between ticks)"),
+        "_thrust_on": (EPHEMERAL, "within a tick only: whether its thrust is sent, judged "
+                                  "before its law"),
+        "_journal_taken": (EPHEMERAL, "within a tick only: its law took it into the tuning "
+                                      "journal"),
     },
     "follower": {
         "lever_arm": (CONFIG, "EngineConfig.lever_arm"),
@@ -129,6 +135,8 @@ NOT_STATE: dict[str, dict[str, tuple[str, str]]] = {
         "_record": (CONFIG, "wiring: the engine's recorder"),
         "_objs": (DERIVED, "the setpoint and gains last seen, by identity: compared by value "
                            "when they differ"),
+        "law_segment": (DERIVED, "_objs and the open segment's figures, for the control law's "
+                                 "compiled call to take a tick into (None after a restore)"),
     },
 }
 
