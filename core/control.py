@@ -669,7 +669,7 @@ def integral_action(I: np.ndarray, fi: np.ndarray, sat: np.ndarray, errors: tupl
         The integrals of e_x ({I} sign, m s), e_ydot (m) and e_z (m s); updated.
     fi : ndarray, shape (3,)
         ``ki I``, N (the force added is ``-J1^T fi``, at CO); updated.
-    sat : ndarray of bool, shape (3,)
+    sat : ndarray of bool (or of 1.0 / 0.0), shape (3,)
         X, Y, Z clipped this tick (:func:`saturate`): those axes hold.
     errors : tuple of 3 floats
         (e_x in {I} sign, m; e_ydot, m/s; e_z, m). (A NaN fails the band test.)
@@ -718,12 +718,12 @@ def law_constants(model: NominalModel, gains: Gains, lever_x: float, v_max: floa
 
 
 #: the compiled tick's one signature (given: a caller's int converts, nothing compiles again
-#: in the control loop): the state and setpoint floats, the integrators' arrays, the law's
+#: in the control loop): the state and setpoint floats, the integrators' array, the law's
 #: constants, dt, the three arrays it writes, the tuning journal's segment, the tick's time
 #: for it and whether the thrust is sent
 _TICK_SIGNATURE = ("(" + ", ".join(["float64"] * 13) + ", float64[::1], float64[::1], "
-                   "boolean[::1], float64[::1], float64, float64[::1], float64[::1], "
-                   "float64[::1], float64[:, ::1], float64, boolean)")
+                   "float64, float64[::1], float64[::1], float64[::1], float64[:, ::1], float64, "
+                   "boolean)")
 
 #: the segment :func:`control_tick` is handed when no journal takes the tick (never written:
 #: its ``seg_t`` is then NaN)
@@ -733,7 +733,7 @@ NO_SEGMENT = np.zeros((5, 12))
 @njit(_TICK_SIGNATURE, cache=True)
 def control_tick(x: float, psi: float, z: float, phi: float, theta: float, u: float, v: float,
                  w: float, r: float, x_d: float, z_d: float, psi_d: float, ydot_d: float,
-                 I: np.ndarray, fi: np.ndarray, sat: np.ndarray, law: np.ndarray, dt: float,
+                 integrators: np.ndarray, law: np.ndarray, dt: float,
                  tau: np.ndarray, tau_raw: np.ndarray, f_I: np.ndarray, seg: np.ndarray,
                  seg_t: float, thrust_on: bool):
     """One control tick's laws from the estimated state, in the order :meth:`WallFollower.step`
@@ -755,9 +755,11 @@ def control_tick(x: float, psi: float, z: float, phi: float, theta: float, u: fl
         Estimated body velocity at CO (m/s) and yaw rate (rad/s).
     x_d, z_d, psi_d, ydot_d : float
         The setpoint this tick flies to (m, m, rad, m/s).
-    I, fi, sat : ndarray, shape (3,)
-        The integrators' state (:func:`integral_action`), updated in place: ``sat`` takes
-        this tick's saturation of X, Y, Z.
+    integrators : ndarray, shape (9,)
+        The integrators' state, updated in place: ``I``, ``fi`` and ``sat`` of
+        :func:`integral_action` (``sat`` 1.0 where X, Y, Z were clipped, 0.0 where not)
+        one after the other (:attr:`WallFollower._integrators`); ``sat`` takes this tick's
+        saturation of X, Y, Z.
     law : ndarray, shape (72,)
         :func:`law_constants`: the nominal model, its limits, the gains, the lever arm and
         eq. 7's approach bound.
@@ -797,6 +799,7 @@ def control_tick(x: float, psi: float, z: float, phi: float, theta: float, u: fl
     k_dyn = (law[_LAW_DYN], law[_LAW_DYN + 1], law[_LAW_DYN + 2], law[_LAW_DYN + 3])
     k_i = (law[_LAW_KI], law[_LAW_KI + 1], law[_LAW_KI + 2])
     lever_x, v_max = law[_LAW_LEVER], law[_LAW_VMAX]
+    I, fi, sat = integrators[0:3], integrators[3:6], integrators[6:9]
     e_x = -(x - x_d)                                # {I} coordinate error (X_I = -x)
     e_z = z - z_d
     e_psi = wrap_nb(psi - psi_d)
@@ -973,10 +976,12 @@ class WallFollower:
         self._model = model
         self._gains = gains or Gains()
         self._setpoint = setpoint or Setpoint()
-        # the integrators' state, as the compiled law updates it in place (integral_action)
-        self._I = np.zeros(3)                # integrals of e_x (m s), e_ydot (m), e_z (m s)
-        self._fi = np.zeros(3)               # ki * I, N: the force added is -J1^T of it, at CO
-        self._sat = np.zeros(3, np.bool_)    # X, Y, Z saturated on the last tick
+        # the integrators' state, as the compiled law updates it in place (integral_action):
+        # one array (one argument of the compiled tick), its three parts views of it
+        self._integrators = np.zeros(9)
+        self._I = self._integrators[0:3]     # integrals of e_x (m s), e_ydot (m), e_z (m s)
+        self._fi = self._integrators[3:6]    # ki * I, N: the force added is -J1^T of it, at CO
+        self._sat = self._integrators[6:9]   # X, Y, Z saturated on the last tick (1.0, 0.0)
         # (the Gains, their (kinematic, dynamic, integral); the model, the approach bound and
         # the compiled tick's law_constants of them): kept while the same objects are in force
         self._k: tuple = (None, None, None, None, None)
@@ -1028,22 +1033,21 @@ class WallFollower:
         (a recording's start, :mod:`core.engine.state`: the integrals and the saturation as
         lists of floats and bools, the force an array)."""
         return {"_setpoint": self._setpoint, "_gains": self._gains, "_I": self._I.tolist(),
-                "_fi": self._fi.copy(), "_sat": self._sat.tolist()}
+                "_fi": self._fi.copy(), "_sat": [s != 0.0 for s in self._sat.tolist()]}
 
     def restore(self, state: dict) -> None:
-        """Take back what :meth:`state` gave."""
+        """Take back what :meth:`state` gave (the integrators into their one array)."""
         for k, v in state.items():
             if k == "_I" or k == "_fi":
-                v = np.array(v, dtype=float)
+                getattr(self, k)[:] = np.asarray(v, dtype=float)
             elif k == "_sat":
-                v = np.array(v, dtype=np.bool_)
-            setattr(self, k, v)
+                self._sat[:] = [1.0 if s else 0.0 for s in v]
+            else:
+                setattr(self, k, v)
 
     def reset_integral(self) -> None:
         """Clear the integrators (the engine does so when disarmed)."""
-        self._I[:] = 0.0
-        self._fi[:] = 0.0
-        self._sat[:] = False
+        self._integrators[:] = 0.0
 
     def _gain_tuples(self) -> tuple:
         """(kinematic, dynamic, integral) of the gains in force (:class:`Gains`), kept while
@@ -1065,7 +1069,8 @@ class WallFollower:
     def note_saturation(self, saturated) -> None:
         """Record which of X, Y, Z were clipped this tick (integration pauses on those)."""
         sat = self._sat
-        sat[0], sat[1], sat[2] = bool(saturated[0]), bool(saturated[1]), bool(saturated[2])
+        sat[0], sat[1], sat[2] = (1.0 if saturated[0] else 0.0, 1.0 if saturated[1] else 0.0,
+                                  1.0 if saturated[2] else 0.0)
 
     def warm(self) -> None:
         """Load the compiled laws called with signatures of their first call
@@ -1114,7 +1119,7 @@ class WallFollower:
         flags, e_x, e_psi, e_z, e_ydot, nu_d, nu_d_dot = control_tick(
             x, psi, z, phi, theta, u, v, w, r, sp.x_d if x_d is None else x_d,
             sp.z_d if z_d is None else z_d, sp.psi_d, sp.ydot_d if ydot_d is None else ydot_d,
-            self._I, self._fi, self._sat, k[4], dt, tau, tau_raw, f_I,
+            self._integrators, k[4], dt, tau, tau_raw, f_I,
             NO_SEGMENT if segment is None else segment, math.nan if segment is None else t,
             thrust_on)
         return (tau, tau_raw, SATURATION_FLAGS[flags], nu_d, nu_d_dot, e_x, e_psi, e_z, e_ydot,

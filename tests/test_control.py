@@ -460,20 +460,21 @@ def test_compiled_laws_equal_their_numpy_form_to_the_bit():
         # one whole tick: the numpy forms composed as WallFollower.step composed them
         f_I = rng.normal(scale=2.0, size=3)
         u, v, w, r = rng.normal(scale=0.3, size=4).tolist()
-        I, fi, sat_state = np.zeros(3), -f_I, np.zeros(3, bool)   # dt 0: the integrators hold
+        integrators = np.concatenate((np.zeros(3), -f_I, np.zeros(3)))   # dt 0: they hold
         # the state whose errors the tick computes: e_x = -(x - x_d), e_z, e_psi wrapped
         x_d, z_d, psi_d = 2.5, 0.75, float(rng.uniform(-0.5, 0.5))
         x, z = x_d - e_x, z_d + e_z
         e_x, e_z, e_psi = -(x - x_d), z - z_d, wrap(psi - psi_d)
         tau, tau_raw, f_used = np.empty(4), np.empty(4), np.empty(3)
         flags, e_x_op, e_psi_t, e_z_t, e_ydot, nd, ndd = control_tick(
-            x, psi, z, phi, theta, u, v, w, r, x_d, z_d, psi_d, ydot_d, I, fi, sat_state,
+            x, psi, z, phi, theta, u, v, w, r, x_d, z_d, psi_d, ydot_d, integrators,
             law_constants(model, g, l, 0.0), 0.0, tau, tau_raw, f_used, NO_SEGMENT, math.nan,
             False)
         assert (e_x_op, e_psi_t, e_z_t) == (x - x_d, e_psi, e_z)
         assert e_ydot == float(R[1] @ np.array([u, v, w])) - ydot_d   # eq. 2's row, CO's
         sat = SATURATION_FLAGS[flags]
-        assert bits(f_used) == bits(f_I) and sat_state.tolist() == sat.tolist()[:3]
+        assert bits(f_used) == bits(f_I)
+        assert (integrators[6:] != 0.0).tolist() == sat.tolist()[:3]
         v1_d, r_d = kinematic_control.py_func(e_x, e_z, e_psi, phi, theta, psi, ydot_d,
                                               g.kinematic)
         eta1_dot = R @ np.array([u, v + l * r, w])
@@ -541,10 +542,12 @@ def test_compiled_integrators_equal_their_python_form_to_the_bit_over_a_run_of_t
         x, x_d, z, z_d, psi = 2.45, 2.5, 0.72, 0.75, 0.1
         fi_before, I_py, fi_py = fi.copy(), I.tolist(), fi.tolist()
         tau, tau_raw, f_I = np.empty(4), np.empty(4), np.empty(3)
+        integrators = np.concatenate((I, fi, sat.astype(float)))
         flags, _, _, e_z, e_ydot, _, _ = control_tick(
             x, psi, z, 0.0, 0.0, 0.035 * math.sin(psi), 0.035 * math.cos(psi), 0.0, 0.0, x_d,
-            z_d, 0.09, 0.025, I, fi, sat, law_constants(model, g, 0.35, 0.0), 0.02, tau,
+            z_d, 0.09, 0.025, integrators, law_constants(model, g, 0.35, 0.0), 0.02, tau,
             tau_raw, f_I, NO_SEGMENT, math.nan, False)
+        I, fi = integrators[0:3], integrators[3:6]
         e_x = -(x - x_d)
         assert e_z == z - z_d and e_ydot == pytest.approx(0.01, abs=1e-15)
         assert f_I.tolist() == (-fi_before).tolist()
@@ -661,11 +664,11 @@ def test_the_tick_taken_into_the_journal_is_the_thrust_sent_zero_when_off_or_not
 
     # 7.5 m too far (X saturated), yawed, deep, moving: thrust on, off, and a NaN distance
     for x, thrust_on in ((10.0, True), (10.0, False), (math.nan, True)):
-        I, fi, sat = np.zeros(3), np.array([0.5, -0.2, 1.0]), np.zeros(3, bool)
+        integrators = np.array([0.0, 0.0, 0.0, 0.5, -0.2, 1.0, 0.0, 0.0, 0.0])
         seg, ref = segment(), segment()
         tau, tau_raw, f_I = np.empty(4), np.empty(4), np.empty(3)
         flags, e_x, e_psi, e_z, e_ydot, _, _ = control_tick(
-            x, 0.2, 0.9, 0.01, -0.02, 0.1, 0.05, 0.0, 0.01, 2.5, 0.75, 0.05, 0.2, I, fi, sat,
+            x, 0.2, 0.9, 0.01, -0.02, 0.1, 0.05, 0.0, 0.01, 2.5, 0.75, 0.05, 0.2, integrators,
             law, 0.02, tau, tau_raw, f_I, seg, 7.0, thrust_on)
         finite = all(math.isfinite(v) for v in tau.tolist())
         assert finite == (x == x) and (flags & 1) == (x == x)   # X clipped when finite
@@ -674,6 +677,6 @@ def test_the_tick_taken_into_the_journal_is_the_thrust_sent_zero_when_off_or_not
         assert seg.tobytes() == ref.tobytes()
         assert seg[4, 0] == 1.0 and (seg[4, 2] > 0.0) == (thrust_on and finite)
         untouched = segment()
-        control_tick(x, 0.2, 0.9, 0.01, -0.02, 0.1, 0.05, 0.0, 0.01, 2.5, 0.75, 0.05, 0.2, I,
-                     fi, sat, law, 0.02, tau, tau_raw, f_I, untouched, math.nan, thrust_on)
+        control_tick(x, 0.2, 0.9, 0.01, -0.02, 0.1, 0.05, 0.0, 0.01, 2.5, 0.75, 0.05, 0.2,
+                     integrators, law, 0.02, tau, tau_raw, f_I, untouched, math.nan, thrust_on)
         assert untouched.tobytes() == segment().tobytes()

@@ -104,6 +104,7 @@ NOT_STATE: dict[str, dict[str, tuple[str, str]]] = {
         "_model": (CONFIG, "EngineConfig.model"),
         "approach_speed_mps": (CONFIG, "EngineConfig.approach_speed_mps"),
         "_k": (DERIVED, "the gains in force as the compiled laws take them, kept by identity"),
+        "_integrators": (DERIVED, "_I, _fi and _sat in one array (those three are its views)"),
     },
     "fusion": {
         "lever_arm": (CONFIG, "EngineConfig.lever_arm"),
