@@ -1099,7 +1099,7 @@ class WallFollower:
              v: float, w: float, r: float, dt: float = 0.0, x_d: float | None = None,
              z_d: float | None = None, ydot_d: float | None = None,
              segment: np.ndarray | None = None, t: float = math.nan,
-             thrust_on: bool = False) -> tuple:
+             thrust_on: bool = False, out: tuple | None = None) -> tuple:
         """One tick from the estimated state, as a tuple in the order of
         :class:`ControlOutput`'s fields (what :meth:`step` returns, without building it: the
         engine's tick reads this). ``x_d``, ``z_d``, ``ydot_d``: the setpoint's replaced for
@@ -1107,13 +1107,17 @@ class WallFollower:
         TOO NEAR; each within :data:`SETPOINT_BOUNDS` by its making: not checked again),
         m, m, m/s. ``segment``, ``t``, ``thrust_on``: the tuning journal's open segment
         that takes this tick at time ``t`` (s) in the same compiled call, with the thrust if
-        it is sent (:func:`control_tick`); None: no journal. Other parameters as :meth:`step`."""
+        it is sent (:func:`control_tick`); None: no journal. ``out``: the caller's
+        ``(tau_raw, tau_i)`` arrays ((4,) and (3,)) to write this tick's into and return, in
+        place of two new ones (the engine's, read within its tick: a caller that keeps a
+        tick's arrays past the next must not pass them). Other parameters as :meth:`step`."""
         sp = self._setpoint
         k, g, m, v_max = self._k, self._gains, self._model, self.approach_speed_mps
         if k[0] is not g or k[2] is not m or k[3] != v_max:   # a change replaces them
             k = self._k = (g, (g.kinematic, g.dynamic, g.integral), m, v_max,
                            law_constants(m, g, self.lever_arm[0], float(v_max)))
-        tau, tau_raw, f_I = _empty(4), _empty(4), _empty(3)
+        tau = _empty(4)
+        tau_raw, f_I = out if out is not None else (_empty(4), _empty(3))
         # the errors, eq. 7, its rate, eq. 8 with the integral force, saturation, then the
         # integrators (compiled: control_tick; the saturation flags one of SATURATION_FLAGS)
         flags, e_x, e_psi, e_z, e_ydot, nu_d, nu_d_dot = control_tick(

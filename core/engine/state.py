@@ -96,6 +96,8 @@ NOT_STATE: dict[str, dict[str, tuple[str, str]]] = {
                                   "the tuning journal (NaN between ticks)"),
         "_thrust_on": (EPHEMERAL, "within a tick only: whether its thrust is sent, judged "
                                   "before its law"),
+        "_law_out": (DERIVED, "the two arrays eqs. 7-8 write tau_raw and tau_i into (the state "
+                              "holds tau_raw and tau_i)"),
         "_journal_taken": (EPHEMERAL, "within a tick only: its law took it into the tuning "
                                       "journal"),
     },
