@@ -329,7 +329,10 @@ class Engine(ModeLadder, ControlLaws, Perception, LostWall, Evasion, Ident, Watc
         if comp > stats.period_s:
             stats.overruns += 1
         if self.recorder is not None:
-            parts = (self.mode, self._samples_tick, est, list(tau_f), dict(self.errors))
+            # (tau_f a new list a tick but for the zero command's tuple; the errors dict is
+            # new a tick too, never changed in place: every law sets its own, nothing copied)
+            parts = (self.mode, self._samples_tick, est,
+                     list(tau_f) if tau_f is _ZERO4 else tau_f, self.errors)
             self.recorder.write_tick(t, parts, self.tick_record)  # the recorder builds the record
         link = self.link   # (a command may have changed it)
         if link is not self._report_link:   # optional Link method: looked up once a link
