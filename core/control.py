@@ -717,13 +717,19 @@ def law_constants(model: NominalModel, gains: Gains, lever_x: float, v_max: floa
     return law
 
 
+#: where each part of the follower's array (:attr:`WallFollower._work`, the compiled tick's
+#: ``work``) sits: the integrals I, the forces fi, the saturation sat (1.0 / 0.0) of the
+#: integrators; the tick's tau_raw and f_I
+_WORK_I, _WORK_FI, _WORK_SAT, _WORK_RAW, _WORK_F_I, _WORK_N = 0, 3, 6, 9, 13, 16
+
+
 #: the compiled tick's one signature (given: a caller's int converts, nothing compiles again
-#: in the control loop): the state and setpoint floats, the integrators' array, the law's
-#: constants, dt, the three arrays it writes, the tuning journal's segment, the tick's time
-#: for it and whether the thrust is sent
+#: in the control loop): the state and setpoint floats, the follower's array (its
+#: integrators, and the raw thrust and integral force the tick writes), the law's constants,
+#: dt, the thrust array it writes, the tuning journal's segment, the tick's time for it and
+#: whether the thrust is sent
 _TICK_SIGNATURE = ("(" + ", ".join(["float64"] * 13) + ", float64[::1], float64[::1], "
-                   "float64, float64[::1], float64[::1], float64[::1], float64[:, ::1], float64, "
-                   "boolean)")
+                   "float64, float64[::1], float64[:, ::1], float64, boolean)")
 
 #: the segment :func:`control_tick` is handed when no journal takes the tick (never written:
 #: its ``seg_t`` is then NaN)
@@ -733,9 +739,8 @@ NO_SEGMENT = np.zeros((5, 12))
 @njit(_TICK_SIGNATURE, cache=True)
 def control_tick(x: float, psi: float, z: float, phi: float, theta: float, u: float, v: float,
                  w: float, r: float, x_d: float, z_d: float, psi_d: float, ydot_d: float,
-                 integrators: np.ndarray, law: np.ndarray, dt: float,
-                 tau: np.ndarray, tau_raw: np.ndarray, f_I: np.ndarray, seg: np.ndarray,
-                 seg_t: float, thrust_on: bool):
+                 work: np.ndarray, law: np.ndarray, dt: float, tau: np.ndarray,
+                 seg: np.ndarray, seg_t: float, thrust_on: bool):
     """One control tick's laws from the estimated state, in the order :meth:`WallFollower.step`
     applies them: the errors (the {I} distance and depth errors, the wrapped yaw error, the
     vehicle's along-wall speed error: :func:`core.fusion.along_wall_rate`), eq. 7, its rate,
@@ -755,22 +760,21 @@ def control_tick(x: float, psi: float, z: float, phi: float, theta: float, u: fl
         Estimated body velocity at CO (m/s) and yaw rate (rad/s).
     x_d, z_d, psi_d, ydot_d : float
         The setpoint this tick flies to (m, m, rad, m/s).
-    integrators : ndarray, shape (9,)
-        The integrators' state, updated in place: ``I``, ``fi`` and ``sat`` of
-        :func:`integral_action` (``sat`` 1.0 where X, Y, Z were clipped, 0.0 where not)
-        one after the other (:attr:`WallFollower._integrators`); ``sat`` takes this tick's
-        saturation of X, Y, Z.
+    work : ndarray, shape (16,)
+        The follower's array (:attr:`WallFollower._work`), at the offsets ``_WORK_*``: the
+        integrators' state, updated in place, ``I``, ``fi`` and ``sat`` of
+        :func:`integral_action` (``sat`` 1.0 where X, Y, Z were clipped, 0.0 where not;
+        it takes this tick's saturation of X, Y, Z); then written, ``tau_raw`` (4: the
+        unsaturated X, Y, Z (N), N (N m)) and ``f_I`` (3: the integral force this tick's
+        command carries, ``-fi`` before the update, {I}, N).
     law : ndarray, shape (72,)
         :func:`law_constants`: the nominal model, its limits, the gains, the lever arm and
         eq. 7's approach bound.
     dt : float
         Control period, s (0: the integrators hold).
-    tau, tau_raw : ndarray, shape (4,)
-        Written: the saturated and unsaturated X, Y, Z (N), N (N m). (The caller's new
-        arrays: an array made here costs more to hand back to Python than one passed in.)
-    f_I : ndarray, shape (3,)
-        Written: the integral force this tick's command carries, ``-fi`` before the update,
-        {I}, N.
+    tau : ndarray, shape (4,)
+        Written: the saturated X, Y, Z (N), N (N m). (The caller's new array: an array made
+        here costs more to hand back to Python than one passed in.)
     seg : ndarray, shape (5, 12)
         The tuning journal's open segment (``core.tuning._Segment.stats``), updated when
         ``seg_t`` is not NaN (else untouched: :data:`NO_SEGMENT`).
@@ -799,7 +803,8 @@ def control_tick(x: float, psi: float, z: float, phi: float, theta: float, u: fl
     k_dyn = (law[_LAW_DYN], law[_LAW_DYN + 1], law[_LAW_DYN + 2], law[_LAW_DYN + 3])
     k_i = (law[_LAW_KI], law[_LAW_KI + 1], law[_LAW_KI + 2])
     lever_x, v_max = law[_LAW_LEVER], law[_LAW_VMAX]
-    I, fi, sat = integrators[0:3], integrators[3:6], integrators[6:9]
+    I, fi, sat = work[_WORK_I:_WORK_FI], work[_WORK_FI:_WORK_SAT], work[_WORK_SAT:_WORK_RAW]
+    tau_raw, f_I = work[_WORK_RAW:_WORK_F_I], work[_WORK_F_I:_WORK_N]
     e_x = -(x - x_d)                                # {I} coordinate error (X_I = -x)
     e_z = z - z_d
     e_psi = wrap_nb(psi - psi_d)
@@ -976,12 +981,15 @@ class WallFollower:
         self._model = model
         self._gains = gains or Gains()
         self._setpoint = setpoint or Setpoint()
-        # the integrators' state, as the compiled law updates it in place (integral_action):
-        # one array (one argument of the compiled tick), its three parts views of it
-        self._integrators = np.zeros(9)
-        self._I = self._integrators[0:3]     # integrals of e_x (m s), e_ydot (m), e_z (m s)
-        self._fi = self._integrators[3:6]    # ki * I, N: the force added is -J1^T of it, at CO
-        self._sat = self._integrators[6:9]   # X, Y, Z saturated on the last tick (1.0, 0.0)
+        # the integrators' state, as the compiled law updates it in place (integral_action),
+        # and the tick's raw thrust and integral force: one array (one argument of the
+        # compiled tick, control_tick's ``work``), its parts views of it made here once
+        w = self._work = np.zeros(_WORK_N)
+        self._I = w[_WORK_I:_WORK_FI]        # integrals of e_x (m s), e_ydot (m), e_z (m s)
+        self._fi = w[_WORK_FI:_WORK_SAT]     # ki * I, N: the force added is -J1^T of it, at CO
+        self._sat = w[_WORK_SAT:_WORK_RAW]   # X, Y, Z saturated on the last tick (1.0, 0.0)
+        self._tau_raw = w[_WORK_RAW:_WORK_F_I]   # the last tick's tau_raw (4,) and f_I (3,)
+        self._f_I = w[_WORK_F_I:_WORK_N]
         # (the Gains, their (kinematic, dynamic, integral); the model, the approach bound and
         # the compiled tick's law_constants of them): kept while the same objects are in force
         self._k: tuple = (None, None, None, None, None)
@@ -1047,7 +1055,7 @@ class WallFollower:
 
     def reset_integral(self) -> None:
         """Clear the integrators (the engine does so when disarmed)."""
-        self._integrators[:] = 0.0
+        self._work[_WORK_I:_WORK_RAW] = 0.0
 
     def _gain_tuples(self) -> tuple:
         """(kinematic, dynamic, integral) of the gains in force (:class:`Gains`), kept while
@@ -1099,7 +1107,7 @@ class WallFollower:
              v: float, w: float, r: float, dt: float = 0.0, x_d: float | None = None,
              z_d: float | None = None, ydot_d: float | None = None,
              segment: np.ndarray | None = None, t: float = math.nan,
-             thrust_on: bool = False, out: tuple | None = None) -> tuple:
+             thrust_on: bool = False, keep: bool = False) -> tuple:
         """One tick from the estimated state, as a tuple in the order of
         :class:`ControlOutput`'s fields (what :meth:`step` returns, without building it: the
         engine's tick reads this). ``x_d``, ``z_d``, ``ydot_d``: the setpoint's replaced for
@@ -1107,25 +1115,25 @@ class WallFollower:
         TOO NEAR; each within :data:`SETPOINT_BOUNDS` by its making: not checked again),
         m, m, m/s. ``segment``, ``t``, ``thrust_on``: the tuning journal's open segment
         that takes this tick at time ``t`` (s) in the same compiled call, with the thrust if
-        it is sent (:func:`control_tick`); None: no journal. ``out``: the caller's
-        ``(tau_raw, tau_i)`` arrays ((4,) and (3,)) to write this tick's into and return, in
-        place of two new ones (the engine's, read within its tick: a caller that keeps a
-        tick's arrays past the next must not pass them). Other parameters as :meth:`step`."""
+        it is sent (:func:`control_tick`); None: no journal. ``keep``: the tick's tau_raw
+        and tau_i returned as the follower's own two arrays, which the next tick writes
+        again (the engine's, read within its tick), not as copies. Other parameters as
+        :meth:`step`."""
         sp = self._setpoint
         k, g, m, v_max = self._k, self._gains, self._model, self.approach_speed_mps
         if k[0] is not g or k[2] is not m or k[3] != v_max:   # a change replaces them
             k = self._k = (g, (g.kinematic, g.dynamic, g.integral), m, v_max,
                            law_constants(m, g, self.lever_arm[0], float(v_max)))
         tau = _empty(4)
-        tau_raw, f_I = out if out is not None else (_empty(4), _empty(3))
         # the errors, eq. 7, its rate, eq. 8 with the integral force, saturation, then the
         # integrators (compiled: control_tick; the saturation flags one of SATURATION_FLAGS)
         flags, e_x, e_psi, e_z, e_ydot, nu_d, nu_d_dot = control_tick(
             x, psi, z, phi, theta, u, v, w, r, sp.x_d if x_d is None else x_d,
             sp.z_d if z_d is None else z_d, sp.psi_d, sp.ydot_d if ydot_d is None else ydot_d,
-            self._integrators, k[4], dt, tau, tau_raw, f_I,
-            NO_SEGMENT if segment is None else segment, math.nan if segment is None else t,
-            thrust_on)
+            self._work, k[4], dt, tau, NO_SEGMENT if segment is None else segment,
+            math.nan if segment is None else t, thrust_on)
+        tau_raw, f_I = (self._tau_raw, self._f_I) if keep else (self._tau_raw.copy(),
+                                                                self._f_I.copy())
         return (tau, tau_raw, SATURATION_FLAGS[flags], nu_d, nu_d_dot, e_x, e_psi, e_z, e_ydot,
                 f_I)
 

@@ -460,21 +460,22 @@ def test_compiled_laws_equal_their_numpy_form_to_the_bit():
         # one whole tick: the numpy forms composed as WallFollower.step composed them
         f_I = rng.normal(scale=2.0, size=3)
         u, v, w, r = rng.normal(scale=0.3, size=4).tolist()
-        integrators = np.concatenate((np.zeros(3), -f_I, np.zeros(3)))   # dt 0: they hold
+        # the follower's array: integrators (dt 0: they hold), then tau_raw and f_I written
+        work = np.concatenate((np.zeros(3), -f_I, np.zeros(3), np.full(7, np.nan)))
         # the state whose errors the tick computes: e_x = -(x - x_d), e_z, e_psi wrapped
         x_d, z_d, psi_d = 2.5, 0.75, float(rng.uniform(-0.5, 0.5))
         x, z = x_d - e_x, z_d + e_z
         e_x, e_z, e_psi = -(x - x_d), z - z_d, wrap(psi - psi_d)
-        tau, tau_raw, f_used = np.empty(4), np.empty(4), np.empty(3)
+        tau = np.empty(4)
         flags, e_x_op, e_psi_t, e_z_t, e_ydot, nd, ndd = control_tick(
-            x, psi, z, phi, theta, u, v, w, r, x_d, z_d, psi_d, ydot_d, integrators,
-            law_constants(model, g, l, 0.0), 0.0, tau, tau_raw, f_used, NO_SEGMENT, math.nan,
-            False)
+            x, psi, z, phi, theta, u, v, w, r, x_d, z_d, psi_d, ydot_d, work,
+            law_constants(model, g, l, 0.0), 0.0, tau, NO_SEGMENT, math.nan, False)
+        tau_raw, f_used = work[9:13], work[13:16]
         assert (e_x_op, e_psi_t, e_z_t) == (x - x_d, e_psi, e_z)
         assert e_ydot == float(R[1] @ np.array([u, v, w])) - ydot_d   # eq. 2's row, CO's
         sat = SATURATION_FLAGS[flags]
         assert bits(f_used) == bits(f_I)
-        assert (integrators[6:] != 0.0).tolist() == sat.tolist()[:3]
+        assert (work[6:9] != 0.0).tolist() == sat.tolist()[:3]
         v1_d, r_d = kinematic_control.py_func(e_x, e_z, e_psi, phi, theta, psi, ydot_d,
                                               g.kinematic)
         eta1_dot = R @ np.array([u, v + l * r, w])
@@ -541,13 +542,13 @@ def test_compiled_integrators_equal_their_python_form_to_the_bit_over_a_run_of_t
         # 5 cm too near, 3 cm too shallow, moving along the wall at 0.035 m/s for 0.025
         x, x_d, z, z_d, psi = 2.45, 2.5, 0.72, 0.75, 0.1
         fi_before, I_py, fi_py = fi.copy(), I.tolist(), fi.tolist()
-        tau, tau_raw, f_I = np.empty(4), np.empty(4), np.empty(3)
-        integrators = np.concatenate((I, fi, sat.astype(float)))
+        tau = np.empty(4)
+        work = np.concatenate((I, fi, sat.astype(float), np.zeros(7)))
         flags, _, _, e_z, e_ydot, _, _ = control_tick(
             x, psi, z, 0.0, 0.0, 0.035 * math.sin(psi), 0.035 * math.cos(psi), 0.0, 0.0, x_d,
-            z_d, 0.09, 0.025, integrators, law_constants(model, g, 0.35, 0.0), 0.02, tau,
-            tau_raw, f_I, NO_SEGMENT, math.nan, False)
-        I, fi = integrators[0:3], integrators[3:6]
+            z_d, 0.09, 0.025, work, law_constants(model, g, 0.35, 0.0), 0.02, tau,
+            NO_SEGMENT, math.nan, False)
+        I, fi, tau_raw, f_I = work[0:3], work[3:6], work[9:13], work[13:16]
         e_x = -(x - x_d)
         assert e_z == z - z_d and e_ydot == pytest.approx(0.01, abs=1e-15)
         assert f_I.tolist() == (-fi_before).tolist()
@@ -664,12 +665,12 @@ def test_the_tick_taken_into_the_journal_is_the_thrust_sent_zero_when_off_or_not
 
     # 7.5 m too far (X saturated), yawed, deep, moving: thrust on, off, and a NaN distance
     for x, thrust_on in ((10.0, True), (10.0, False), (math.nan, True)):
-        integrators = np.array([0.0, 0.0, 0.0, 0.5, -0.2, 1.0, 0.0, 0.0, 0.0])
+        work = np.array([0.0, 0.0, 0.0, 0.5, -0.2, 1.0] + [0.0] * 10)
         seg, ref = segment(), segment()
-        tau, tau_raw, f_I = np.empty(4), np.empty(4), np.empty(3)
+        tau = np.empty(4)
         flags, e_x, e_psi, e_z, e_ydot, _, _ = control_tick(
-            x, 0.2, 0.9, 0.01, -0.02, 0.1, 0.05, 0.0, 0.01, 2.5, 0.75, 0.05, 0.2, integrators,
-            law, 0.02, tau, tau_raw, f_I, seg, 7.0, thrust_on)
+            x, 0.2, 0.9, 0.01, -0.02, 0.1, 0.05, 0.0, 0.01, 2.5, 0.75, 0.05, 0.2, work,
+            law, 0.02, tau, seg, 7.0, thrust_on)
         finite = all(math.isfinite(v) for v in tau.tolist())
         assert finite == (x == x) and (flags & 1) == (x == x)   # X clipped when finite
         sent = tau if thrust_on and finite else np.zeros(4)
@@ -678,5 +679,21 @@ def test_the_tick_taken_into_the_journal_is_the_thrust_sent_zero_when_off_or_not
         assert seg[4, 0] == 1.0 and (seg[4, 2] > 0.0) == (thrust_on and finite)
         untouched = segment()
         control_tick(x, 0.2, 0.9, 0.01, -0.02, 0.1, 0.05, 0.0, 0.01, 2.5, 0.75, 0.05, 0.2,
-                     integrators, law, 0.02, tau, tau_raw, f_I, untouched, math.nan, thrust_on)
+                     work, law, 0.02, tau, untouched, math.nan, thrust_on)
         assert untouched.tobytes() == segment().tobytes()
+
+
+def test_a_steps_raw_thrust_and_integral_force_are_its_own_not_changed_by_the_next_step():
+    """``WallFollower.step`` (and ``tick`` without ``keep``) hands out its tick's tau_raw and
+    tau_i as arrays of their own: a caller keeping a tick's output (a log, a plot) still has
+    that tick's after the next, although the follower writes them into one array a tick
+    (the engine's, ``keep``: the same two arrays, rewritten)."""
+    f = WallFollower(NominalModel.from_params(), Gains(), Setpoint())
+    first = f.step(2.6, 0.05, 0.8, 0.0, 0.0, 0.1, 0.02, 0.0, 0.01, 0.02)
+    raw, tau_i = first.tau_raw.copy(), first.tau_i.copy()
+    second = f.step(2.3, -0.1, 0.7, 0.0, 0.0, -0.1, 0.0, 0.0, -0.02, 0.02)
+    assert first.tau_raw.tolist() == raw.tolist() and first.tau_i.tolist() == tau_i.tolist()
+    assert second.tau_raw.tolist() != raw.tolist()
+    kept = f.tick(2.6, 0.05, 0.8, 0.0, 0.0, 0.1, 0.02, 0.0, 0.01, 0.02, keep=True)
+    again = f.tick(2.3, -0.1, 0.7, 0.0, 0.0, -0.1, 0.0, 0.0, -0.02, 0.02, keep=True)
+    assert kept[1] is again[1] and kept[9] is again[9]   # the follower's own, rewritten

@@ -144,9 +144,6 @@ class Engine(ModeLadder, ControlLaws, Perception, LostWall, Evasion, Ident, Watc
         self.saturated = np.zeros(4, bool)
         #: integral force of the last tick, {I} (into the wall, along it, down), at CO, N
         self.tau_i = np.zeros(3)
-        #: the arrays eqs. 7-8 write their raw thrust and integral force into a tick
-        #: (core.engine.laws._follow: tau_raw and tau_i are then these two)
-        self._law_out = (np.zeros(4), np.zeros(3))
         self._sat_since: float | None = None
         self._sat_alerted = False
         self.errors = {"e_x": None, "e_psi_deg": None, "e_z": None, "e_ydot": None}

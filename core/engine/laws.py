@@ -98,9 +98,10 @@ class ControlLaws:
         modes': eqs. 7-8 with their integral action (:class:`core.control.WallFollower`) on
         the estimate, the setpoint's x_d, z_d, ydot_d replaced by those given for this tick
         only; sets the tick's raw thrust, saturation, integral force and errors (``e_x``
-        against the operator's x_d); the raw thrust and the integral force are written into
-        the engine's two arrays for them (``_law_out``: the same two arrays every tick this
-        law flies, read within the tick, copied by telemetry and the state). Returns tau (4,).
+        against the operator's x_d); the raw thrust and the integral force are the
+        follower's own two arrays (``WallFollower.tick``'s ``keep``: the same two arrays
+        every tick this law flies, read within the tick, copied by telemetry and the state).
+        Returns tau (4,).
 
         Within the engine's tick (``_journal_t`` its time) and with the operator's x_d, the
         tick is also taken into the tuning journal's open segment in the law's own compiled
@@ -117,7 +118,7 @@ class ControlLaws:
                 seg, self._journal_t, self._journal_taken = ls[2], _NAN, True
         tau, self.tau_raw, self.saturated, _, _, e_x, e_psi, e_z, e_ydot, self.tau_i = f.tick(
             est.x, est.psi, est.z, est.phi, est.theta, est.u, est.v, est.w, est.r,
-            self.config.period_s, x_d, z_d, ydot_d, seg, t, self._thrust_on, self._law_out)
+            self.config.period_s, x_d, z_d, ydot_d, seg, t, self._thrust_on, True)
         self.ydot_d_in_force = sp.ydot_d if ydot_d is None else float(ydot_d)
         self.errors = {"e_x": e_x if x_d is None else float(est.x - sp.x_d),   # (x - x_d)
                        "e_psi_deg": math.degrees(e_psi), "e_z": e_z, "e_ydot": e_ydot}

@@ -96,8 +96,6 @@ NOT_STATE: dict[str, dict[str, tuple[str, str]]] = {
                                   "the tuning journal (NaN between ticks)"),
         "_thrust_on": (EPHEMERAL, "within a tick only: whether its thrust is sent, judged "
                                   "before its law"),
-        "_law_out": (DERIVED, "the two arrays eqs. 7-8 write tau_raw and tau_i into (the state "
-                              "holds tau_raw and tau_i)"),
         "_journal_taken": (EPHEMERAL, "within a tick only: its law took it into the tuning "
                                       "journal"),
     },
@@ -106,7 +104,11 @@ NOT_STATE: dict[str, dict[str, tuple[str, str]]] = {
         "_model": (CONFIG, "EngineConfig.model"),
         "approach_speed_mps": (CONFIG, "EngineConfig.approach_speed_mps"),
         "_k": (DERIVED, "the gains in force as the compiled laws take them, kept by identity"),
-        "_integrators": (DERIVED, "_I, _fi and _sat in one array (those three are its views)"),
+        "_work": (DERIVED, "_I, _fi and _sat in one array (those three are its views), and "
+                           "the last tick's raw thrust and integral force (the engine's state "
+                           "holds them)"),
+        "_tau_raw": (DERIVED, "a view of _work: the last tick's raw thrust"),
+        "_f_I": (DERIVED, "a view of _work: the last tick's integral force"),
     },
     "fusion": {
         "lever_arm": (CONFIG, "EngineConfig.lever_arm"),
