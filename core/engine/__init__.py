@@ -286,8 +286,11 @@ class Engine(ModeLadder, ControlLaws, Perception, LostWall, Evasion, Ident, Watc
         thrust_on = False if (not (ms.operator_armed and link.armed) or mode == DISARMED or (
             mode == FAILSAFE and ms.failsafe.keep_clear != "hold")) else True
         self._journal_t, self._thrust_on, self._journal_taken = t, thrust_on, False
-        tau = self._control(est)
-        taken, self._journal_t = self._journal_taken, _NAN
+        try:
+            tau = self._control(est)
+        finally:   # (only within the tick's law, also when it raises)
+            self._journal_t = _NAN
+        taken = self._journal_taken
         if not thrust_on:
             tau, tau_f = np.zeros(4), _ZERO4  # disarmed (or a zero-thrust failsafe): zero thrust
         else:
