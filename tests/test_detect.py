@@ -707,3 +707,34 @@ def test_one_call_extent_and_ends_equal_the_three_calls_to_the_bit():
                                  0.5, 8.0, 0.05, n_beams)
         seen += any(ends)
     assert seen > 50
+
+
+def _fix_bits(f: WallFix) -> tuple:
+    """A fix's every field but its compute time, arrays as bytes (the further lines too)."""
+    others = tuple((ln.x, ln.psi, ln.inliers, ln.angle, ln.corner, ln.corner_s, ln.corner_gap_m,
+                    ln.inlier_mask.tobytes()) for ln in f.others)
+    return (f.t, f.x, f.psi, f.inliers, f.inlier_ratio, f.rms_m, f.points.tobytes(),
+            f.inlier_mask.tobytes(), f.method, f.accepted, f.reason, f.alternatives, f.extent,
+            f.end_seen, others, f.nis)
+
+
+def test_stages_worked_out_elsewhere_give_the_same_fix_also_when_the_prediction_picks_another_line():
+    """A frame's first half of detection (frame_stages) worked out by a twin detector and
+    handed over through ``ahead``: the same fix to the bit as detecting it whole, whether
+    the driving line stays the wall or the prediction picks the further line (the wall's
+    extent then worked out again), and the generators left as detecting it whole leaves them."""
+    world = World.tank(16.0, 8.0, 30.0)
+    eta = np.array([8.0 - 2.5, 4.0 - 2.6, 3.0, 0.0, 0.0, math.radians(45.0)])
+    frame = render_in(world, eta, seed=8)
+    a = WallDetector().detect(frame)
+    assert a.second is not None
+    for pred, var in ((None, None), ((a.x, a.psi), (0.01, 0.01)),
+                      ((a.second.x, a.second.psi), None), ((a.second.x, a.second.psi), (0.01, 0.01))):
+        here, twin, there = WallDetector(), WallDetector(), WallDetector()
+        st = twin.frame_stages(frame, wall=True)
+        there.ahead = lambda fr, det, st=st, after=twin.rng_states(): (st, after)
+        f, g = here.detect(frame, pred, var), there.detect(frame, pred, var)
+        assert _fix_bits(f) == _fix_bits(g)
+        assert here.rng_states() == there.rng_states()
+        if pred is not None and pred[0] == a.second.x:
+            assert g.x == pytest.approx(a.second.x, abs=0.02)   # the further line is the wall

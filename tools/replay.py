@@ -1,7 +1,7 @@
 """``sonarservo replay``: detection, fusion and control re-run open loop on a recording.
 
     sonarservo replay REC.mcap [--closed-loop] [--set KEY=VALUE ...] [--json PATH|-] [--csv PATH]
-                      [--plot PATH.png]
+                      [--plot PATH.png] [--jobs 1|2]
 
 A fresh :class:`core.engine.Engine`, built from the recorded configuration, is driven by a
 :class:`ReplayLink` that hands it, tick by tick, the link time, armed state, samples and
@@ -103,6 +103,9 @@ class Inputs:
     #: the engine's whole state at the start (``/sonarservo/state``, core.engine.state) or
     #: None: a recording made before it was recorded
     state: dict | None = None
+    #: the second process that runs the first half of each frame's detection ahead
+    #: (tools.replay_ahead; load_inputs with jobs=2), or None
+    ahead: Any = None
 
 
 #: what a replay reads of a recording: its inputs, configuration, start state, commands and
@@ -113,11 +116,27 @@ REPLAY_TOPICS = frozenset({S.CONFIG_TOPIC, S.STATE_TOPIC, S.POLL_TOPIC, S.IMAGE_
                            *(f"{S.INPUT}/{dev}" for dev in S.SAMPLE_TOPICS.values())})
 
 
-def load_inputs(path: str | Path) -> Inputs:
+def load_inputs(path: str | Path, jobs: int = 1) -> Inputs:
     """Read ``path`` (:data:`REPLAY_TOPICS`) and cut it into ticks (module docstring), the
-    garbage collector paused while its samples are built (:func:`core.recording.reader.gc_paused`)."""
-    with gc_paused():
-        return _load_inputs(path)
+    garbage collector paused while its samples are built (:func:`core.recording.reader.gc_paused`).
+    ``jobs=2``: first fork the process that will run the first half of each frame's
+    detection ahead (:mod:`tools.replay_ahead`), and hand it the frames once read:
+    ``inputs.ahead``."""
+    ahead = None
+    if jobs > 1:   # forked before the recording is read: it shares next to none of it
+        from tools.replay_ahead import DetectionAhead
+        ahead = DetectionAhead()
+    try:
+        with gc_paused():
+            inputs = _load_inputs(path)
+    except BaseException:
+        if ahead is not None:
+            ahead.close()
+        raise
+    if ahead is not None:
+        ahead.hand_over(inputs)
+        inputs.ahead = ahead
+    return inputs
 
 
 def _load_inputs(path: str | Path) -> Inputs:
@@ -261,24 +280,103 @@ class ReplayLink:
 
 
 class _Collect(EngineRecorder):
-    """What the replayed engine records, the compared fields only."""
+    """What the replayed engine records, the compared fields only.
+
+    The tick and fix records are kept as the engine hands them over (its values, which it no
+    longer changes, and the function that builds the record: :class:`EngineRecorder`) and
+    built once the replay is over (:attr:`ticks`, :attr:`fixes`): the same records, built
+    outside the engine's loop."""
 
     def __init__(self) -> None:
-        self.ticks: list[dict] = []
-        self.fixes: list[dict] = []
+        self._ticks: list[tuple] = []     # (t, parts, to_record) of each tick
+        self._fixes: list[tuple] = []     # (fix, to_record) of each fix
+        self._built: tuple[list[dict], list[dict]] | None = None
         self.modes: list[dict] = []
 
     def write(self, kind: str, t: float, payload: dict | None = None) -> None:
         # the engine's tick and fix payloads hold Python floats (NaN already None): what the
         # recorder's JSON reads back as; only the compared fields are kept
         if kind == "tick":
-            self.ticks.append({"t": t, "mode": payload["mode"], "estimate": payload["estimate"],
-                               "tau": payload["tau"]})
+            self._ticks.append((t, (payload,), None))
         elif kind == "fix":
-            self.fixes.append({k: payload.get(k) for k in ("x", "psi", "accepted", "reason", "inliers")}
-                              | {"t": t})
+            self._fixes.append(((t, payload), None))
         elif kind == "mode":
             self.modes.append({"t": t, **payload})
+
+    def write_tick(self, t: float, parts: tuple, to_record: Callable[..., dict]) -> None:
+        self._ticks.append((t, parts, to_record))
+
+    def write_fix(self, fix: Any, to_record: Callable[[Any], dict]) -> None:
+        self._fixes.append((fix, to_record))
+
+    @property
+    def n_ticks(self) -> int:
+        """The ticks recorded so far."""
+        return len(self._ticks)
+
+    def _build(self) -> tuple[list[dict], list[dict]]:
+        if self._built is None or len(self._built[0]) != len(self._ticks) \
+                or len(self._built[1]) != len(self._fixes):
+            ticks = []
+            for t, parts, to_record in self._ticks:
+                rec = parts[0] if to_record is None else to_record(*parts)
+                ticks.append({"t": t, "mode": rec["mode"], "estimate": rec["estimate"], "tau": rec["tau"]})
+            fixes = []
+            for fix, to_record in self._fixes:
+                t, rec = fix if to_record is None else (fix.t, to_record(fix))
+                fixes.append({k: rec.get(k) for k in ("x", "psi", "accepted", "reason", "inliers")}
+                             | {"t": t})
+            self._built = (ticks, fixes)
+        return self._built
+
+    @property
+    def ticks(self) -> list[dict]:
+        """The tick records' compared fields: t, mode, estimate, tau."""
+        return self._build()[0]
+
+    @property
+    def fixes(self) -> list[dict]:
+        """The fix records' compared fields: x, psi, accepted, reason, inliers, t."""
+        return self._build()[1]
+
+
+def _run(eng: Any, link: ReplayLink, col: _Collect, inputs: Inputs, apply: Callable,
+         progress: Callable[[int, int], None] | None, restored: bool) -> None:
+    """The engine's loop over the recorded ticks (what ``x_real_time`` times): the commands
+    and health before the first tick, the arming of a recording begun armed, then each tick's
+    commands and health before it, its link time, armed state and samples, the tick, and
+    what came after it."""
+    apply(inputs.first)
+    # a recording begun while the core was armed (the console's record key mid-run) holds no
+    # arm command: its operator armed it before the first record. Only the operator's arm
+    # arms an engine (core.engine, DISARMED), so the replay arms it as the recorded core was.
+    # (with the start state restored the engine is already armed as the recorded one was)
+    if (not restored and inputs.ticks and inputs.ticks[0].armed and inputs.ticks_rec
+            and inputs.ticks_rec[0].get("mode") not in (None, "DISARMED") and not eng.armed):
+        eng.command({"op": "arm"})
+    tick = eng.tick
+    if progress is None:
+        for tk in inputs.ticks:
+            if tk.before:
+                apply(tk.before)
+            # (the recording's own list: the engine reads a poll's samples, never changes them)
+            link.t, link.armed, link.samples = tk.t, tk.armed, tk.samples
+            tick()
+            if tk.after:
+                apply(tk.after)
+        return
+    missing = 0
+    for tk in inputs.ticks:
+        if tk.before:
+            apply(tk.before)
+        link.t, link.armed, link.samples = tk.t, tk.armed, tk.samples
+        missing += tk.frames_dropped + tk.frames_skipped + tk.frames_damaged
+        tick()
+        if tk.after:
+            apply(tk.after)
+        if col.n_ticks % PROGRESS_EVERY == 0:
+            progress(col.n_ticks, missing)
+    progress(col.n_ticks, missing)
 
 
 def parse_sets(items: list[str]) -> dict:
@@ -331,11 +429,14 @@ def _with_scan(cfg: Any, values: dict) -> Any:
 
 
 def replay(inputs: Inputs, overrides: dict | None = None,
-           progress: Callable[[int, int], None] | None = None) -> dict:
+           progress: Callable[[int, int], None] | None = None, jobs: int | None = None) -> dict:
     """Run the engine on ``inputs`` with ``overrides``; the report (module docstring).
     ``progress(ticks, frames_missing)`` every :data:`PROGRESS_EVERY` ticks and at the end:
     the ticks replayed so far, and the sonar frames among them the recording lacks (dropped,
-    skipped or damaged: the replay cannot be exact on them)."""
+    skipped or damaged: the replay cannot be exact on them). ``jobs``: 1 detects every
+    frame in this process; None or 2: the first half of each frame's detection runs ahead
+    in the second process ``inputs.ahead`` when :func:`load_inputs` forked one
+    (:mod:`tools.replay_ahead`; the same report either way)."""
     from core.engine import Engine
     overrides = dict(overrides or {})
     scan_over = {k: overrides.pop(k) for k in [k for k in overrides if k.startswith(SCAN_PREFIX)]}
@@ -385,31 +486,24 @@ def replay(inputs: Inputs, overrides: dict | None = None,
     # the engine's compiled kernels loaded before the replay is timed (start-up, not the
     # replay: as a real-time loop and `sonarservo run` load them before their first tick)
     warm_engine(eng)
-    w0 = time.perf_counter()
-    apply(inputs.first)
-    # a recording begun while the core was armed (the console's record key mid-run) holds no
-    # arm command: its operator armed it before the first record. Only the operator's arm
-    # arms an engine (core.engine, DISARMED), so the replay arms it as the recorded core was.
-    # (with the start state restored the engine is already armed as the recorded one was)
-    if (not restored and inputs.ticks and inputs.ticks[0].armed and inputs.ticks_rec
-            and inputs.ticks_rec[0].get("mode") not in (None, "DISARMED") and not eng.armed):
-        eng.command({"op": "arm"})
-    dropped = skipped = damaged = samples_damaged = 0
-    for tk in inputs.ticks:
-        apply(tk.before)
-        link.t, link.armed, link.samples = tk.t, tk.armed, list(tk.samples)
-        dropped += tk.frames_dropped
-        skipped += tk.frames_skipped
-        damaged += tk.frames_damaged
-        samples_damaged += tk.samples_damaged
-        eng.tick()
-        apply(tk.after)
-        if progress is not None and len(col.ticks) % PROGRESS_EVERY == 0:
-            progress(len(col.ticks), dropped + skipped + damaged)
-    if progress is not None:
-        progress(len(col.ticks), dropped + skipped + damaged)
-    wall = time.perf_counter() - w0
+    ahead = inputs.ahead if (jobs is None or jobs > 1) and inputs.ahead is not None \
+        and inputs.ahead.alive else None
+    if ahead is not None:   # the first half of each frame's detection in the second process
+        ahead.start(eng.detector, eng.config.mount)
+        eng.detector.ahead = ahead
+    try:
+        w0 = time.perf_counter()
+        _run(eng, link, col, inputs, apply, progress, restored)
+        wall = time.perf_counter() - w0
+    finally:
+        if ahead is not None:
+            ahead.finish()
+            eng.detector.ahead = None
     tmp.cleanup()
+    dropped = sum(tk.frames_dropped for tk in inputs.ticks)
+    skipped = sum(tk.frames_skipped for tk in inputs.ticks)
+    damaged = sum(tk.frames_damaged for tk in inputs.ticks)
+    samples_damaged = sum(tk.samples_damaged for tk in inputs.ticks)
     span = inputs.ticks[-1].t - inputs.ticks[0].t if len(inputs.ticks) > 1 else 0.0
     recorded, replayed = inputs.ticks_rec[:len(col.ticks)], col.ticks
     unpaired = 0
@@ -427,7 +521,8 @@ def replay(inputs: Inputs, overrides: dict | None = None,
                 "x_real_time": span / wall if wall > 0 else None, "frames_dropped": dropped,
                 "frames_skipped": skipped, "frames_damaged": damaged,
                 "samples_damaged": samples_damaged, "damage": list(inputs.damage),
-                "cut": inputs.cut})
+                "cut": inputs.cut, "jobs": 2 if ahead is not None else 1,
+                "frames_detected_ahead": ahead.taken if ahead is not None else 0})
     rep["ticks_unpaired"] = unpaired   # ticks recorded or replayed with no counterpart (damage)
     rep["series"] = {"recorded": recorded, "replayed": replayed,
                      "fixes_recorded": inputs.fixes_rec, "fixes_replayed": col.fixes}
@@ -643,6 +738,10 @@ def main(argv: list[str] | None = None, closed_loop: Any = None) -> int:
     ap.add_argument("--json", metavar="PATH|-", help="the report as JSON ('-' = stdout)")
     ap.add_argument("--csv", metavar="PATH", help="recorded and replayed per tick as CSV")
     ap.add_argument("--plot", metavar="PATH.png", help="recorded against replayed as a PNG")
+    ap.add_argument("--jobs", type=int, choices=(1, 2), default=None,
+                    help="2: the first half of each frame's detection run ahead in a second "
+                         "process (tools/replay_ahead.py), 1: all in one; default 2 with two "
+                         "cores (the same report either way)")
     try:
         args = ap.parse_args(argv)
     except SystemExit as e:   # -h, or a bad option: its one-line error printed
@@ -657,19 +756,22 @@ def main(argv: list[str] | None = None, closed_loop: Any = None) -> int:
                 raise ReplayError("--closed-loop needs the simulator: run it as `sonarservo replay`")
             rep = closed_loop(args.recording, parse_sets(args.set))
         else:
-            inputs = load_inputs(args.recording)
+            from tools.replay_ahead import default_jobs
+            jobs = default_jobs() if args.jobs is None else args.jobs
+            inputs = load_inputs(args.recording, jobs=jobs)
             # the recording's messages and samples live as long as this process: out of the
             # garbage collector's sight (gc.freeze), its collections during the replay no longer
             # walk them all (they hold no cycles; reference counting still frees them)
             gc.freeze()
             if len(inputs.ticks) < PROGRESS_MIN_TICKS:   # quick: no progress to say
-                rep = replay(inputs, parse_sets(args.set))
+                rep = replay(inputs, parse_sets(args.set), jobs=jobs)
             else:   # (the bar's rich imported only here: 0.1-0.2 s of a short replay's start-up)
                 from sim.experiments.progress import CommandProgress
                 with CommandProgress("sonarservo replay", len(inputs.ticks), "ticks",
                                      failures="frames missing") as bar:
                     rep = replay(inputs, parse_sets(args.set),
-                                 lambda n, missing: bar.advance(n - bar.done, missing - bar.failed))
+                                 lambda n, missing: bar.advance(n - bar.done, missing - bar.failed),
+                                 jobs=jobs)
     except (ReplayError, ValueError) as exc:
         print(f"sonarservo replay: {exc}", file=sys.stderr)
         return 2

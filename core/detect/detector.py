@@ -3,6 +3,7 @@
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass, field
@@ -105,6 +106,53 @@ class WallFix:
         return self.others[0] if self.others else None
 
 
+@dataclass(frozen=True, slots=True, eq=False)
+class FrameStages:
+    """What :meth:`WallDetector.detect` finds in one frame before the prediction enters
+    (:meth:`WallDetector.frame_stages`): the returns, the fits and the further lines.
+
+    Attributes
+    ----------
+    t : float
+        The frame's capture time, s.
+    pts : ndarray, shape (N, 2), float32
+        First returns (X forward, Y starboard), m.
+    p64 : ndarray, shape (N, 2), float64
+        The same as float64 (what the fits and the extent take).
+    method : str
+        The driving fit.
+    pose : (float, float)
+        The driving fit's (x, psi), m and rad (NaN when it failed).
+    alternatives : dict[str, tuple[float, float]]
+        The other fits' (x, psi) (empty without ``compare_fits``).
+    cands : tuple of (ndarray (2,), float, ndarray (N,) bool)
+        The lines ``n . p = c`` with their inlier masks: the driving fit's first, then the
+        further lines (empty when the driving fit failed).
+    dist1 : ndarray, shape (N,), or None
+        The points' distances to the driving line, m (None: none, or not kept; worked out
+        again where needed).
+    bearings : ndarray, shape (M,), float64
+        The frame's bearings, rad.
+    r_max : float
+        The far range the beams were sampled to, m.
+    wall : tuple or None
+        The driving line's extent as the wall (:meth:`WallDetector._wall`), or None: not
+        worked out (the prediction chooses the wall first).
+    """
+
+    t: float
+    pts: np.ndarray
+    p64: np.ndarray
+    method: str
+    pose: tuple[float, float]
+    alternatives: dict
+    cands: tuple
+    dist1: np.ndarray | None
+    bearings: np.ndarray
+    r_max: float
+    wall: tuple | None = None
+
+
 def normalised_innovation(x: float, psi: float, ref: tuple[float, float],
                           var: tuple[float, float], cfg: DetectorConfig) -> float:
     """Normalised innovation squared of a fix, 2 degrees of freedom:
@@ -154,6 +202,12 @@ class WallDetector:
         self._rng2 = np.random.default_rng((self._config.seed, 1))  # further lines only
         self._last: WallFix | None = None
         self._gate = FixGate()
+        #: where :meth:`detect` may take a frame's :meth:`frame_stages` from instead of
+        #: working them out: ``ahead(frame, detector) -> (FrameStages, rng_states) | None``,
+        #: the stages a detector in this one's state (settings, ``compare_fits``, the two
+        #: generators' states: :meth:`rng_states`) found in that frame and the generators'
+        #: states after them; None (the default, or returned): worked out here
+        self.ahead: Any = None
 
     def warm(self) -> None:
         """Load every compiled kernel of the image path from numba's cache (compiling one
@@ -230,6 +284,10 @@ class WallDetector:
         return {"_config": self._config, "_rng": self._rng.bit_generator.state,
                 "_rng2": self._rng2.bit_generator.state, "_last": self._last}
 
+    def rng_states(self) -> tuple[dict, dict]:
+        """The two RANSAC generators' states (the driving fit's, the further lines')."""
+        return self._rng.bit_generator.state, self._rng2.bit_generator.state
+
     def restore(self, state: dict) -> None:
         """Take back what :meth:`state` gave."""
         rng, rng2 = np.random.default_rng(), np.random.default_rng()
@@ -259,15 +317,43 @@ class WallDetector:
             points or inliers, low inlier ratio, wall not in front), its innovation is
             implausible against the prediction's variance, or it jumps beyond the fixed
             limits.
+
+        Notes
+        -----
+        Two halves: :meth:`frame_stages` (the search, the fits, the further lines: nothing
+        of the prediction) and the choice of the wall among the lines, its extent and the
+        gates (the prediction and the last accepted fix). With :attr:`ahead` set, the first
+        half may come from elsewhere (a replay's second core, ``tools.replay_ahead``).
         """
         t0 = time.perf_counter()
+        got = self.ahead(frame, self) if self.ahead is not None else None
+        if got is not None:
+            st, rng_after = got
+            self._rng.bit_generator.state, self._rng2.bit_generator.state = rng_after
+        else:
+            st = self.frame_stages(frame)
+        return self._finish(st, predicted, predicted_var, t0, self._config)
+
+    def frame_stages(self, frame: SonarFrame, wall: bool = False) -> FrameStages:
+        """The half of :meth:`detect` the prediction does not enter: the frame checked
+        (:func:`core.limits.check_sonar_frame`), its first returns, the fits (RANSAC's draws
+        taken from this detector's generators) and the further lines; with ``wall``, also
+        the extent and ends of the driving fit's line as the wall (what :meth:`detect` uses
+        unless the prediction picks a further line).
+
+        Raises ValueError (:class:`core.limits.OutOfBounds`) for a frame no sonar can make.
+        """
         cfg = self._config
         _check_frame(frame)
         from core.detect.search import first_returns  # the image path's: imported at its first frame
         pts = first_returns(frame, cfg)
         r_max = frame.range_start + frame.image.shape[0] * frame.bin_m
-        return self.detect_points(pts, float(frame.t), np.asarray(frame.bearings, dtype=np.float64),
-                                  r_max, predicted, predicted_var, started=t0)
+        st = self._point_stages(pts, float(frame.t), np.asarray(frame.bearings, dtype=np.float64),
+                                r_max, cfg)
+        if wall:
+            st = dataclasses.replace(st, wall=self._wall(st, list(st.cands), cfg, EXTENT_TRIM,
+                                                         END_BEAMS, None))
+        return st
 
     def detect_points(self, pts: np.ndarray, t: float, bearings: np.ndarray, r_max: float,
                       predicted: tuple[float, float] | None = None,
@@ -312,6 +398,13 @@ class WallDetector:
         """
         t0 = time.perf_counter() if started is None else started
         cfg = self._config if config is None else config
+        st = self._point_stages(pts, float(t), bearings, r_max, cfg)
+        return self._finish(st, predicted, predicted_var, t0, cfg, extent_trim, end_beams, rays)
+
+    def _point_stages(self, pts: np.ndarray, t: float, bearings: np.ndarray, r_max: float,
+                      cfg: DetectorConfig) -> FrameStages:
+        """The fits on the first returns ``pts`` and the further lines (sequential RANSAC
+        fits on the returns the driving line leaves): :class:`FrameStages` without the wall."""
         pts = np.asarray(pts, dtype=np.float32).reshape(-1, 2)
         N = pts.shape[0]
         p64 = pts.astype(np.float64)
@@ -330,8 +423,6 @@ class WallDetector:
                  for m, ln in lines.items()}
         alternatives = {m: poses[m] for m in lines if m != method}
 
-        ref, var = self._reference(predicted, predicted_var)
-
         # the wall's line and any further lines (sequential fits on the leftover returns)
         cands: list[tuple[np.ndarray, float, np.ndarray]] = []
         line = lines[method]
@@ -340,7 +431,6 @@ class WallDetector:
             n1, c1 = (-line[0], -line[1]) if line[1] < 0.0 else (line[0], line[1])
             dist1 = np.abs(p64 @ n1 - c1)
             cands.append((n1, c1, dist1 < cfg.ransac_tol_m))
-            first = cands[0]
             if cfg.second_line:
                 left = ~cands[0][2]
                 for _ in range(2):
@@ -356,6 +446,18 @@ class WallDetector:
                         break
                     cands.append((n2, c2, m2))
                     left &= ~m2
+        return FrameStages(t, pts, p64, method, poses[method], alternatives, tuple(cands), dist1,
+                           np.asarray(bearings, dtype=np.float64), float(r_max))
+
+    def _finish(self, st: FrameStages, predicted: tuple[float, float] | None,
+                predicted_var: tuple[float, float] | None, t0: float, cfg: DetectorConfig,
+                extent_trim: int = EXTENT_TRIM, end_beams: int = END_BEAMS,
+                rays: tuple[np.ndarray, np.ndarray] | None = None) -> WallFix:
+        """The half of :meth:`detect` the prediction enters: the wall chosen among the
+        lines (the one nearest the prediction), its extent and ends (``st.wall`` when the
+        driving line stays the wall), the gates (:meth:`_judged`)."""
+        ref, var = self._reference(predicted, predicted_var)
+        cands = list(st.cands)
         if ref is not None and len(cands) > 1:
             def score(cand):
                 x_c, psi_c = _normal_to_pose(cand[0], cand[1])
@@ -365,60 +467,73 @@ class WallDetector:
                         + (wrap(psi_c - ref[1]) / math.radians(cfg.max_jump_psi_deg)) ** 2)
             best = min(range(len(cands)), key=lambda i: (score(cands[i]), i))
             cands.insert(0, cands.pop(best))
-        others: tuple[WallLine, ...] = ()
-        extent, end_seen = (math.nan, math.nan), (False, False)
-        if cands:
-            n1, c1, mask = cands[0]
-            x, psi = _normal_to_pose(n1, c1)
-            dist = dist1 if cands[0] is first else np.abs(p64 @ n1 - c1)
-            inl = int(np.count_nonzero(mask))
-            # the RMS as np.mean gives it: numpy's (pairwise) sum over the count
-            rms = math.sqrt(float(np.add.reduce(np.square(dist[mask]))) / inl) if inl else math.nan
-            bearings = np.asarray(bearings, dtype=np.float64)
-            if cfg.max_range_m is not None:
-                r_max = min(r_max, cfg.max_range_m)
-            origins = point_beam = None
-            if rays is not None:
-                origins = np.asarray(rays[0], dtype=np.float64).reshape(-1, 2)
-                point_beam = np.asarray(rays[1], dtype=np.int64)
-            if cfg.beam_limit_deg is not None:
-                keep = np.abs(bearings) <= math.radians(cfg.beam_limit_deg) + 1e-12
-                bearings = bearings[keep]
-                if origins is not None:
-                    origins = origins[keep]
-                    new_index = np.where(keep, np.cumsum(keep) - 1, -1)
-                    point_beam = np.where(point_beam >= 0, new_index[np.maximum(point_beam, 0)], -1)
-            lines2 = [make_line(p64, m2, n2, c2, n1, c1, psi) for n2, c2, m2 in cands[1:]]
-            elsewhere = None      # the returns on the further lines, not on the wall's
-            if lines2:
-                elsewhere = np.zeros(N, bool)
-                for ln in lines2:
-                    elsewhere |= ln.inlier_mask
-                elsewhere &= ~mask
-            if origins is None and inl >= 2 and bearings.shape[0] >= 2:
-                # an imaging frame: the extent, the beams' ranges and the ends in one call
-                extent, end_seen = extent_and_ends(p64, mask, np.ascontiguousarray(n1, np.float64),
-                                                   c1, bearings, elsewhere, cfg.min_range_m,
-                                                   r_max, cfg.ransac_tol_m, extent_trim, end_beams)
-            else:
-                extent = visible_extent(p64, mask, n1, extent_trim)
-                ranges = (beam_ranges(p64, bearings, elsewhere) if origins is None
-                          else ray_ranges(p64, origins, point_beam, elsewhere))
-                end_seen = ends_seen(n1, c1, extent, ranges, bearings, cfg.min_range_m, r_max,
-                                     cfg.ransac_tol_m, end_beams, origins)
-            # only a line that can be a wall across the way is reported (extent.across_the_way)
-            others = tuple(sorted((ln for ln in lines2 if not across_the_way(
-                p64, ln, n1, c1, extent, bearings, r_max, cfg.min_range_m)),
-                key=lambda ln: -ln.inliers))
-            if origins is not None:   # a sweep's few beams: the end between them
-                extent = ends_between(n1, c1, extent, ranges, bearings, cfg.ransac_tol_m,
-                                      end_seen, origins)
+        if (st.wall is not None and rays is None and extent_trim == EXTENT_TRIM
+                and end_beams == END_BEAMS and (not cands or cands[0] is st.cands[0])):
+            wall = st.wall
         else:
-            x, psi = poses[method]
-            mask = np.zeros(N, bool)
-            inl, rms = 0, math.nan
-        return self._judged(float(t), x, psi, N, inl, rms, pts, mask, method, alternatives,
-                            extent, end_seen, others, ref, var, t0, cfg)
+            wall = self._wall(st, cands, cfg, extent_trim, end_beams, rays)
+        x, psi, mask, inl, rms, extent, end_seen, others = wall
+        return self._judged(st.t, x, psi, st.p64.shape[0], inl, rms, st.pts, mask, st.method,
+                            st.alternatives, extent, end_seen, others, ref, var, t0, cfg)
+
+    @staticmethod
+    def _wall(st: FrameStages, cands: list, cfg: DetectorConfig, extent_trim: int,
+              end_beams: int, rays: tuple[np.ndarray, np.ndarray] | None) -> tuple:
+        """The wall's line ``cands[0]`` (the others further lines) of the stages ``st``: its
+        pose, inliers, RMS, visible extent, ends seen and the further lines that can be a
+        wall across the way; ``(x, psi, mask, inliers, rms, extent, end_seen, others)``."""
+        p64, N = st.p64, st.p64.shape[0]
+        if not cands:
+            x, psi = st.pose
+            return (x, psi, np.zeros(N, bool), 0, math.nan, (math.nan, math.nan), (False, False), ())
+        n1, c1, mask = cands[0]
+        x, psi = _normal_to_pose(n1, c1)
+        dist = (st.dist1 if cands[0] is st.cands[0] and st.dist1 is not None
+                else np.abs(p64 @ n1 - c1))
+        inl = int(np.count_nonzero(mask))
+        # the RMS as np.mean gives it: numpy's (pairwise) sum over the count
+        rms = math.sqrt(float(np.add.reduce(np.square(dist[mask]))) / inl) if inl else math.nan
+        bearings = st.bearings
+        r_max = st.r_max
+        if cfg.max_range_m is not None:
+            r_max = min(r_max, cfg.max_range_m)
+        origins = point_beam = None
+        if rays is not None:
+            origins = np.asarray(rays[0], dtype=np.float64).reshape(-1, 2)
+            point_beam = np.asarray(rays[1], dtype=np.int64)
+        if cfg.beam_limit_deg is not None:
+            keep = np.abs(bearings) <= math.radians(cfg.beam_limit_deg) + 1e-12
+            bearings = bearings[keep]
+            if origins is not None:
+                origins = origins[keep]
+                new_index = np.where(keep, np.cumsum(keep) - 1, -1)
+                point_beam = np.where(point_beam >= 0, new_index[np.maximum(point_beam, 0)], -1)
+        lines2 = [make_line(p64, m2, n2, c2, n1, c1, psi) for n2, c2, m2 in cands[1:]]
+        elsewhere = None      # the returns on the further lines, not on the wall's
+        if lines2:
+            elsewhere = np.zeros(N, bool)
+            for ln in lines2:
+                elsewhere |= ln.inlier_mask
+            elsewhere &= ~mask
+        if origins is None and inl >= 2 and bearings.shape[0] >= 2:
+            # an imaging frame: the extent, the beams' ranges and the ends in one call
+            extent, end_seen = extent_and_ends(p64, mask, np.ascontiguousarray(n1, np.float64),
+                                               c1, bearings, elsewhere, cfg.min_range_m,
+                                               r_max, cfg.ransac_tol_m, extent_trim, end_beams)
+        else:
+            extent = visible_extent(p64, mask, n1, extent_trim)
+            ranges = (beam_ranges(p64, bearings, elsewhere) if origins is None
+                      else ray_ranges(p64, origins, point_beam, elsewhere))
+            end_seen = ends_seen(n1, c1, extent, ranges, bearings, cfg.min_range_m, r_max,
+                                 cfg.ransac_tol_m, end_beams, origins)
+        # only a line that can be a wall across the way is reported (extent.across_the_way)
+        others = tuple(sorted((ln for ln in lines2 if not across_the_way(
+            p64, ln, n1, c1, extent, bearings, r_max, cfg.min_range_m)),
+            key=lambda ln: -ln.inliers))
+        if origins is not None:   # a sweep's few beams: the end between them
+            extent = ends_between(n1, c1, extent, ranges, bearings, cfg.ransac_tol_m,
+                                  end_seen, origins)
+        return x, psi, mask, inl, rms, extent, end_seen, others
 
     def _reference(self, predicted: tuple[float, float] | None,
                    predicted_var: tuple[float, float] | None

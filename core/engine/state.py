@@ -104,6 +104,8 @@ NOT_STATE: dict[str, dict[str, tuple[str, str]]] = {
     },
     "detector": {
         "_compare_fits": (CONFIG, "whether the alternative fits run: display only"),
+        "ahead": (CONFIG, "wiring: where a replay's frames' first half of detection comes "
+                          "from (tools.replay_ahead), None otherwise"),
     },
     "detector._gate": {},
     "consistency": {
