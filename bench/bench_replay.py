@@ -147,17 +147,30 @@ def phases(inputs, repeats: int) -> dict[str, float]:
     return {k: v / n * 1e6 for k, v in acc.items()}
 
 
+def _load(path: Path, jobs: int):
+    """``load_inputs`` as ``sonarservo replay --jobs JOBS`` calls it (a tree whose replay has
+    no ``jobs``: as it calls it)."""
+    import inspect
+    from tools.replay import load_inputs
+    if "jobs" in inspect.signature(load_inputs).parameters:
+        return load_inputs(path, jobs=jobs)
+    return load_inputs(path)
+
+
 def run(args) -> dict:
-    from tools.replay import load_inputs, replay
+    from tools.replay import replay
     path = Path(args.recording)
-    inputs = load_inputs(path)
+    inputs = _load(path, args.jobs)
     replay(inputs)   # warm-up: numba kernels, caches
     rows = []
     for _ in range(args.repeats):
         ref = reference_workload()
         w0, c0 = time.perf_counter(), time.process_time()
         rep = replay(inputs)
-        rows.append((time.perf_counter() - w0, time.process_time() - c0, ref, rep["exact"]))
+        rows.append((time.perf_counter() - w0, time.process_time() - c0, ref, rep["exact"],
+                     rep.get("x_real_time") or 0.0, rep.get("frames_detected_ahead", 0)))
+    if getattr(inputs, "ahead", None) is not None:
+        inputs.ahead.close()
     span, ticks = rep["recorded_s"], rep["ticks"]
     wall = statistics.median(r[0] for r in rows)
     cpu = statistics.median(r[1] for r in rows)
@@ -166,7 +179,9 @@ def run(args) -> dict:
            "exact": all(r[3] for r in rows), "wall_x": span / wall, "cpu_x": span / cpu,
            "wall_x_max": span / min(r[0] for r in rows), "cpu_x_max": span / min(r[1] for r in rows),
            "tick_cpu_us": cpu / ticks * 1e6, "tick_cpu_us_min": min(r[1] for r in rows) / ticks * 1e6,
-           "reference_cpu_s": ref, "replay_over_reference": cpu / ref}
+           "reference_cpu_s": ref, "replay_over_reference": cpu / ref,
+           "own_x": statistics.median(r[4] for r in rows), "own_x_max": max(r[4] for r in rows),
+           "frames_ahead": min(r[5] for r in rows), "jobs": args.jobs}
     if args.phases:
         out["phases_us"] = phases(inputs, max(1, args.repeats // 2))
         out["outside_us"] = outside(path, max(1, args.repeats // 2))
@@ -175,7 +190,9 @@ def run(args) -> dict:
 
 def show(r: dict, label: str = "") -> None:
     print(f"{label}replay of {r['recorded_s']:.0f} s ({r['ticks']} ticks), {r['repeats']} repeats, "
-          f"exact {r['exact']}: wall {r['wall_x']:.0f}x real time (best {r['wall_x_max']:.0f}x) | "
+          f"exact {r['exact']}, jobs {r.get('jobs', 1)} ({r.get('frames_ahead', 0)} frames or more "
+          f"detected ahead): its own x_real_time {r.get('own_x', 0):.0f}x (best "
+          f"{r.get('own_x_max', 0):.0f}x) | replay() wall {r['wall_x']:.0f}x (best {r['wall_x_max']:.0f}x) | "
           f"CPU {r['cpu_x']:.0f}x (best {r['cpu_x_max']:.0f}x) = {r['tick_cpu_us']:.1f} us CPU a tick "
           f"(min {r['tick_cpu_us_min']:.1f}) | replay / reference workload {r['replay_over_reference']:.2f}")
     for k, v in (r.get("phases_us") or {}).items():
@@ -193,9 +210,21 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--recording", help="replay this MCAP recording instead of recording one")
     ap.add_argument("--phases", action="store_true", help="also split a tick between its parts")
     ap.add_argument("--compare-rev", help="also run this bench on git revision REV, alternating")
+    ap.add_argument("--jobs", type=int, default=None, choices=(1, 2),
+                    help="load_inputs' jobs (2: detection ahead in a second process, "
+                         "tools/replay_ahead.py); default as sonarservo replay's")
+    ap.add_argument("--whole", type=int, default=0, metavar="N",
+                    help="also time N whole `sonarservo replay` processes of each tree (with "
+                         "--compare-rev), alternated: CPU of the process and its child")
     ap.add_argument("--json", action="store_true", help=argparse.SUPPRESS)  # (the compare child)
     ap.add_argument("--root", help=argparse.SUPPRESS)  # the tree measured (read at import)
     args = ap.parse_args(argv)
+    if args.jobs is None:
+        try:
+            from tools.replay_ahead import default_jobs
+            args.jobs = default_jobs()
+        except ImportError:   # a tree without it
+            args.jobs = 1
     tmp = tempfile.TemporaryDirectory(prefix="bench_replay_")
     if not args.recording:
         args.recording = str(Path(tmp.name) / "paper_calm_seed1.mcap")
@@ -217,7 +246,7 @@ def main(argv: list[str] | None = None) -> int:
                           check=True).stdout
     subprocess.run(["tar", "-x", "-C", str(other)], input=arch, check=True)
     me = [sys.executable, str(Path(__file__).resolve()), "--json", "--recording", args.recording,
-          "--repeats", str(args.repeats)]
+          "--repeats", str(args.repeats), "--jobs", str(args.jobs)]
     mine, theirs = [], []
     for _ in range(3):   # alternate, so that the load hits both alike
         for tree, acc in ((other, theirs), (ROOT, mine)):
@@ -228,16 +257,61 @@ def main(argv: list[str] | None = None) -> int:
                 print(p.stderr[-2000:])
                 return 1
             acc.append(json.loads(p.stdout.strip().splitlines()[-1]))
-    med = {k: statistics.median(r[k] for r in mine) for k in ("tick_cpu_us", "cpu_x", "wall_x")}
-    med_o = {k: statistics.median(r[k] for r in theirs) for k in ("tick_cpu_us", "cpu_x", "wall_x")}
+    med = {k: statistics.median(r.get(k, 0.0) for r in mine)
+           for k in ("tick_cpu_us", "cpu_x", "wall_x", "own_x")}
+    med_o = {k: statistics.median(r.get(k, 0.0) for r in theirs)
+             for k in ("tick_cpu_us", "cpu_x", "wall_x", "own_x")}
     show(mine[-1], "this tree (last run):\n  ")
     show(theirs[-1], f"{args.compare_rev} (last run):\n  ")
     print(f"medians of 3 alternated runs: this tree {med['tick_cpu_us']:.1f} us CPU a tick "
           f"({med['cpu_x']:.0f}x CPU, {med['wall_x']:.0f}x wall), {args.compare_rev} "
           f"{med_o['tick_cpu_us']:.1f} us ({med_o['cpu_x']:.0f}x, {med_o['wall_x']:.0f}x): "
           f"{med_o['tick_cpu_us'] / med['tick_cpu_us']:.2f}x faster; exact "
-          f"{all(r['exact'] for r in mine)} / {all(r['exact'] for r in theirs)}")
+          f"{all(r['exact'] for r in mine)} / {all(r['exact'] for r in theirs)}; replay's own "
+          f"x_real_time {med['own_x']:.0f}x / {med_o['own_x']:.0f}x")
+    if args.whole:
+        whole(args, other)
     return 0
+
+
+def whole(args, other: Path) -> None:
+    """``--whole N``: N ``sonarservo replay`` processes of each tree, alternated: the CPU of
+    the process and of its child (the detection ahead), its wall time and its own
+    x_real_time; medians."""
+    import resource
+    rows: dict[str, list] = {"this tree": [], args.compare_rev: []}
+    for _ in range(args.whole):
+        for label, tree in ((args.compare_rev, other), ("this tree", ROOT)):
+            env = {**os.environ, "PYTHONPATH": str(tree)}
+            cmd = [sys.executable, "-m", "sonarservo", "replay", args.recording, "--json", "-"]
+            if label == "this tree":
+                cmd += ["--jobs", str(args.jobs)]
+            r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+            w0 = time.perf_counter()
+            p = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=str(tree))
+            wall = time.perf_counter() - w0
+            r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+            rep = json.loads(p.stdout)
+            rows[label].append((r1.ru_utime + r1.ru_stime - r0.ru_utime - r0.ru_stime, wall,
+                                rep["x_real_time"], rep["exact"]))
+    for label, rs in rows.items():
+        cpu = statistics.median(r[0] for r in rs)
+        wall = statistics.median(r[1] for r in rs)
+        print(f"whole `sonarservo replay` ({label}, {len(rs)} processes): CPU {cpu:.2f} s "
+              f"({[round(r[0], 2) for r in rs]}), wall {wall:.2f} s, its own x_real_time "
+              f"{statistics.median(r[2] for r in rs):.0f}x ({[round(r[2]) for r in rs]}), "
+              f"exact {all(r[3] for r in rs)}; the recording over the process: "
+              f"{_span(args.recording) / wall:.0f}x wall, "
+              f"{_span(args.recording) / cpu:.0f}x CPU")
+
+
+def _span(path: str) -> float:
+    """The recording's span, s (its ticks' first to last)."""
+    from tools.replay import load_inputs
+    if not hasattr(_span, "cache"):
+        inp = load_inputs(path)
+        _span.cache = inp.ticks[-1].t - inp.ticks[0].t
+    return _span.cache
 
 
 if __name__ == "__main__":

@@ -5,8 +5,9 @@ What runs where (``sonarservo replay --jobs 2``, the default on a machine with t
 - a child process is forked before the recording is read, so that it shares next to none
   of the replay's memory (a child forked once the recording was read made the replay's own
   process copy every page of it the loop touched again: some 20 000 page faults a replay).
-  It loads the detector's compiled kernels while the replay's process reads the recording;
-  that process then hands it the frames the engine will meet, in their order (each frame's
+  (The detector's compiled kernels are loaded just before, which the replay's engine loads
+  anyway, so that the child does not load them again.) The replay's process reads the
+  recording and hands it the frames the engine will meet, in their order (each frame's
   time, bearings, ranges and image bytes: ~100 kB a frame, a few ms for a 2-minute
   recording). At each replay's start it takes the replayed detector's settings,
   ``compare_fits`` and generator states and works out, frame after frame, the half of
@@ -87,7 +88,7 @@ def _frames(inputs: Any) -> list:
 
 
 def _child(conn: Any) -> None:
-    """The child (module docstring): the image path's kernels loaded; then the frames
+    """The child (module docstring), the image path's kernels loaded before the fork: the frames
     (``("frames", n)``, then for each its fields and, as bytes, its image), answered with
     ``("ready", n)``; then each ``("go", gen, config, compare_fits, generator states,
     mount)`` served with ``("frame", gen, k, result)`` for each frame ``k`` (``result``
@@ -97,7 +98,6 @@ def _child(conn: Any) -> None:
     follow the engine's only through every frame."""
     from core.detect import WallDetector
     from core.messages import SonarFrame
-    WallDetector().warm()
     frames: list = []
     pending = None
     while True:
@@ -178,6 +178,11 @@ class DetectionAhead:
         self._frames: list = []
         self._index: dict[int, int] = {}
         self._cfg = self._compare = None
+        # the image path's kernels loaded before the fork, the child's as well: the replayed
+        # engine loads them anyway (core.clock.warm_engine), and the child then does not pay
+        # numba's set-up and the kernels' loading a second time (~0.3 s CPU)
+        from core.detect import WallDetector
+        WallDetector().warm()
         ours, theirs = Pipe(duplex=True)
         pid = os.fork()
         if pid == 0:   # the child: work, and leave without the parent's exit handlers
