@@ -37,6 +37,9 @@ import os
 import signal
 import weakref
 import zlib
+import pickle
+import select
+import socket
 from multiprocessing import Pipe
 from typing import Any
 
@@ -87,7 +90,7 @@ def _frames(inputs: Any) -> list:
     return [s for tk in inputs.ticks for s in tk.samples if type(s) is SonarFrame]
 
 
-def _child(conn: Any) -> None:
+def _child(conn: Any, out: socket.socket) -> None:
     """The child (module docstring), the image path's kernels loaded before the fork: the frames
     (``("frames", n)``, then for each its fields and, as bytes, its image), answered with
     ``("ready", n)``; then each ``("go", gen, config, compare_fits, generator states,
@@ -112,7 +115,7 @@ def _child(conn: Any) -> None:
                                          sound_speed))
             gc.collect()
             gc.disable()   # the stages hold no cycles
-            conn.send(("ready", len(frames)))
+            _put(out, ("ready", len(frames)))
             continue
         if msg[0] != "go":
             continue
@@ -137,16 +140,23 @@ def _child(conn: Any) -> None:
                 res = (_frame_key(fr), before_k, _sent(st), det.rng_states())
             except Exception:   # noqa: BLE001 - the engine's side meets it again and says it
                 res = None      # (the generators as the engine's detector leaves them then)
-            conn.send(("frame", gen, k, res))
+            _put(out, ("frame", gen, k, res))
             k += 1
 
 
-def _end(pid: int, conn: Any) -> None:
-    """Close the socket (the child's read ends) and end the child, by its id."""
-    try:
-        conn.close()
-    except OSError:
-        pass
+def _put(out: socket.socket, msg: tuple) -> None:
+    """One message to the replay's process: its pickle's length (4 bytes) and the pickle."""
+    b = pickle.dumps(msg, protocol=pickle.HIGHEST_PROTOCOL)
+    out.sendall(len(b).to_bytes(4, "little") + b)
+
+
+def _end(pid: int, conn: Any, results: socket.socket) -> None:
+    """Close the pipe and the socket (the child's reads end) and end the child, by its id."""
+    for c in (conn, results):
+        try:
+            c.close()
+        except OSError:
+            pass
     try:
         os.kill(pid, signal.SIGTERM)
         os.waitpid(pid, 0)
@@ -183,21 +193,29 @@ class DetectionAhead:
         # numba's set-up and the kernels' loading a second time (~0.3 s CPU)
         from core.detect import WallDetector
         WallDetector().warm()
-        ours, theirs = Pipe(duplex=True)
+        # to the child: a pipe (the frames, go and stop); from it: a socket whose messages this
+        # process reads many at a time, unblocked (one read where a Connection took three calls)
+        theirs, ours = Pipe(duplex=False)
+        results, out = socket.socketpair()
         pid = os.fork()
         if pid == 0:   # the child: work, and leave without the parent's exit handlers
             code = 0
             try:
                 ours.close()
-                _child(theirs)
+                results.close()
+                _child(theirs, out)
             except BaseException:   # noqa: BLE001 - EOF or a broken pipe: the replay is over
                 code = 1
             finally:
                 os._exit(code)
         theirs.close()
+        out.close()
+        results.setblocking(False)
         self._conn: Any = ours
+        self._results = results
+        self._buf = bytearray()
         self._pid = pid
-        self._finalizer = weakref.finalize(self, _end, pid, ours)
+        self._finalizer = weakref.finalize(self, _end, pid, ours, results)
 
     @property
     def alive(self) -> bool:
@@ -223,13 +241,9 @@ class DetectionAhead:
     def wait_ready(self, timeout_s: float) -> bool:
         """Wait until the child has the frames (True), or is gone or ``timeout_s`` passed
         (False): for a test that wants every frame from the child."""
-        try:
-            while self._conn is not None and not self._ready:
-                if not self._conn.poll(timeout_s):
-                    break
-                self._take(self._conn.recv())
-        except (EOFError, OSError):
-            self.close()
+        while self._conn is not None and not self._ready:
+            if not self._pull(timeout_s):
+                break
         return self._ready and self.alive
 
     def start(self, detector: Any, mount: Any) -> None:
@@ -272,15 +286,41 @@ class DetectionAhead:
     def _receive(self, k: int) -> None:
         """Take in what the child has sent, up to frame ``k`` (waiting up to :data:`WAIT_S`
         when the child is on ``k`` itself, :data:`WAIT_BEHIND_S` when it is behind)."""
-        conn = self._conn
+        while self._next <= k and self._conn is not None:
+            wait = 0.0 if not self._ready else WAIT_S if self._next == k else WAIT_BEHIND_S
+            if not self._pull(wait):
+                return
+
+    def _pull(self, wait: float) -> bool:
+        """Read what the child has sent (waiting up to ``wait`` s when nothing has come) and
+        take in its whole messages; False when nothing came, or the child is gone."""
         try:
-            while self._next <= k:
-                wait = 0.0 if not self._ready else WAIT_S if self._next == k else WAIT_BEHIND_S
-                if not conn.poll(wait):
-                    return
-                self._take(conn.recv())
-        except (EOFError, OSError):
+            try:
+                data = self._results.recv(1 << 20)
+            except BlockingIOError:
+                if wait <= 0.0 or not select.select([self._results], [], [], wait)[0]:
+                    return False
+                data = self._results.recv(1 << 20)
+        except BlockingIOError:
+            return False
+        except OSError:
             self.close()
+            return False
+        if not data:   # the child is gone
+            self.close()
+            return False
+        buf = self._buf
+        buf += data
+        i, n = 0, len(buf)
+        with memoryview(buf) as view:
+            while n - i >= 4:
+                size = int.from_bytes(view[i:i + 4], "little")
+                if n - i - 4 < size:
+                    break
+                self._take(pickle.loads(view[i + 4:i + 4 + size]))
+                i += 4 + size
+        del buf[:i]
+        return True
 
     def __call__(self, frame: Any, detector: Any) -> tuple | None:
         """The child's stages of ``frame`` and its generators' states after them, when they
