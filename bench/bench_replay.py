@@ -1,7 +1,7 @@
 """Benchmark of ``sonarservo replay`` (the engine alone on a recording) and of the engine's tick.
 
     .venv/bin/python bench/bench_replay.py [--repeats N] [--duration S] [--recording X.mcap]
-                                           [--phases] [--compare-rev REV]
+                                           [--phases] [--compare-rev REV] [--jobs 1|2] [--whole N]
 
 Records paper-calm (seed 1, ``--duration`` simulated seconds, default 60) to a temporary
 MCAP file (or takes ``--recording``), then, in one process:
@@ -21,6 +21,12 @@ reading the file, decoding it into ticks, the replay loop's own work, the compar
 revision ``REV`` (exported to a temporary directory) in a subprocess, alternating with this
 tree's, on the same recording, and prints both and their ratio: the figure of a change
 (the first run of an exported tree compiles its numba kernels; the warm-up replay pays it).
+
+``--jobs`` loads the recording as ``sonarservo replay --jobs`` does (2: the first half of each
+frame's detection in a second process, tools/replay_ahead.py; default as the CLI's), and the
+inputs are frozen out of the garbage collector's sight as the CLI freezes them. ``--whole N``
+(with ``--compare-rev``) also times N whole ``sonarservo replay`` processes of each tree,
+alternated: their CPU (the child's included), wall time and own ``x_real_time``.
 
 Timings on a shared machine are noisy: compare medians and ratios, not single figures.
 """
@@ -161,6 +167,11 @@ def run(args) -> dict:
     from tools.replay import replay
     path = Path(args.recording)
     inputs = _load(path, args.jobs)
+    # as `sonarservo replay` does (both trees): the inputs out of the collector's sight, so that
+    # a full collection (~150 ms CPU walking the recording's objects, in some replays and not
+    # others) does not decide the figure
+    import gc
+    gc.freeze()
     replay(inputs)   # warm-up: numba kernels, caches
     rows = []
     for _ in range(args.repeats):
