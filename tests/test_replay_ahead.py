@@ -121,6 +121,19 @@ def test_frames_after_a_setting_changed_midway_are_detected_here_with_the_same_f
     assert taken[-1] == 12           # after it, none
 
 
+def test_frames_past_the_hand_over_budget_are_detected_here_with_the_same_report(
+        recording, patient, monkeypatch):
+    frame_bytes = _frames(load_inputs(recording))[0].image.nbytes
+    monkeypatch.setattr("tools.replay_ahead.HAND_OVER_BYTES", 10 * frame_bytes)
+    inputs = _loaded(recording)
+    try:
+        two = replay(inputs)
+    finally:
+        inputs.ahead.close()
+    assert two["frames_detected_ahead"] == 10     # the first ten: the child holds no more
+    _same_reports(replay(load_inputs(recording), jobs=1), two)
+
+
 def test_a_replay_whose_child_is_gone_detects_every_frame_here_exactly(recording):
     inputs = load_inputs(recording, jobs=2)
     os.kill(inputs.ahead._pid, signal.SIGKILL)

@@ -9,7 +9,8 @@ What runs where (``sonarservo replay --jobs 2``, the default on a machine with t
   anyway, so that the child does not load them again.) The replay's process reads the
   recording and hands it the frames the engine will meet, in their order (each frame's
   time, bearings, ranges and image bytes: ~100 kB a frame, a few ms for a 2-minute
-  recording). At each replay's start it takes the replayed detector's settings,
+  recording; at most :data:`HAND_OVER_BYTES` of images, the child keeping a copy).
+  At each replay's start it takes the replayed detector's settings,
   ``compare_fits`` and generator states and works out, frame after frame, the half of
   detection the prediction does not enter (:meth:`core.detect.WallDetector.frame_stages`:
   the frame's check, its first returns, the fits with RANSAC's draws, the further lines,
@@ -49,6 +50,9 @@ import numpy as np
 #: in about half a millisecond) before it detects the frame itself, and for a frame the child
 #: has not come to yet (0: it is behind, the frame is detected here at once)
 WAIT_S, WAIT_BEHIND_S = 0.002, 0.0
+#: the most image bytes handed to the child (it keeps a copy of each): a recording's frames
+#: past them (some 85 minutes of a 2 Hz, 385 x 256 sonar) are detected in the replay's process
+HAND_OVER_BYTES = 1 << 29
 
 
 def default_jobs() -> int:
@@ -225,6 +229,13 @@ class DetectionAhead:
         """Hand the child the frames of ``inputs`` (:func:`tools.replay.load_inputs`'), in
         the order the replayed engine meets them."""
         self._frames = _frames(inputs)
+        total, n = 0, 0
+        for f in self._frames:
+            total += f.image.nbytes
+            if total > HAND_OVER_BYTES:
+                break
+            n += 1
+        del self._frames[n:]   # (those past the budget: detected here)
         self._index = {id(f.image): k for k, f in enumerate(self._frames)}
         self._send(("frames", len(self._frames)))
         try:
@@ -343,4 +354,4 @@ class DetectionAhead:
         return _stages(sent, frame), after
 
 
-__all__ = ["DetectionAhead", "WAIT_BEHIND_S", "WAIT_S", "default_jobs"]
+__all__ = ["DetectionAhead", "HAND_OVER_BYTES", "WAIT_BEHIND_S", "WAIT_S", "default_jobs"]
