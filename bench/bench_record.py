@@ -21,12 +21,28 @@ run ``--duration`` s of simulated time paced to real time). Per run: p99 and med
 tick work time over all its ticks. Reported: the median over the runs of each, on - off and
 on / off of those medians, and the median of the paired on - off differences; then
 ``sonarservo replay`` of the last recording: x real time.
+
+``--child``: the lockstep recorder's child alone (:mod:`core.recording.process`, what
+``sonarservo run --record`` writes with). A ``--duration`` s run of paper-calm seed
+``--seed`` is recorded once, the byte stream its loop hands the child kept; then that same
+stream is fed, ``--repeats`` times, to the child's recorder (``_ChildRecorder``, its
+unpickling, ``feed`` and ``_after_batch`` as ``_child`` calls them, to a real file) in a fresh
+process of this tree and of ``--compare-tree DIR``'s (another checkout's ``core``),
+alternated; CPU time of that thread (``time.thread_time``), ms per simulated second, and the
+child's imports (its start-up) measured apart. The files are then compared message for
+message (topic, log and publish time, sequence, data; the recorder's own status rows, whose
+counters and wall time differ from run to run, by count) and read back by the ``mcap``
+package's reader. ``--profile`` feeds the stream once under cProfile (thread time) in this
+process and prints where the child's time goes.
 """
 from __future__ import annotations
 
 import argparse
+import json
 import os
+import pickle
 import statistics
+import subprocess
 import sys
 import tempfile
 import time
@@ -35,13 +51,13 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+_ROOT = str(Path(__file__).resolve().parents[1])
+if "--root" in sys.argv:   # another tree's core (--child's feeds of --compare-tree)
+    _ROOT = str(Path(sys.argv[sys.argv.index("--root") + 1]).resolve())
+sys.path.insert(0, _ROOT)
 
-from core.engine import Engine  # noqa: E402
 from core.messages import SonarFrame  # noqa: E402
-from tools.replay import load_inputs, replay  # noqa: E402
 from core.recording.writer import McapRecorder  # noqa: E402
-from sim.scenario import build, load_scenario  # noqa: E402
 
 #: replays of the last recording timed for the replay speed
 REPLAYS = 9
@@ -92,6 +108,8 @@ def _time_hooks(rec: McapRecorder, acc: list) -> None:
 def one(duration: float, path: str | None) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict | None]:
     """One paced run, per tick in ms: (work time, loop-thread CPU time, time in the recorder's
     hooks), and the recorder's status."""
+    from core.engine import Engine
+    from sim.scenario import build, load_scenario
     sim, link, cfg = build(load_scenario("paper-calm"), 1)
     plink = PadLink(link)
     rec = McapRecorder(path) if path else None
@@ -127,11 +145,177 @@ def one(duration: float, path: str | None) -> tuple[np.ndarray, np.ndarray, np.n
     return work * 1e3, cpu * 1e3, hooks * 1e3, status
 
 
+def capture(duration: float, seed: int, stream: str) -> float:
+    """Record a ``duration`` s lockstep run of paper-calm (``sonarservo run paper-calm --seed
+    SEED --record``) and keep in ``stream`` the bytes its loop handed the recorder's child
+    (the pipe's own framing: an 8-byte length, a pickle); returns the simulated seconds."""
+    import core.recording.process as P
+    from sim.experiments.run import run_scenario
+    from sim.scenario import load_scenario
+    dumps = P._dumps
+    kept: list = []
+
+    def tee(obj):
+        data = dumps(obj)
+        kept.append(P._LEN.pack(len(data)) + data)
+        return data
+    P._dumps = tee
+    try:
+        run_scenario(load_scenario("paper-calm"), seed, duration, keep_series=False,
+                     record=os.path.join(tempfile.mkdtemp(prefix="bench-record-"), "run.mcap"))
+    finally:
+        P._dumps = dumps
+    with open(stream, "wb") as fh:
+        fh.write(b"".join(kept))
+    return duration
+
+
+def feed(stream: str, out: str) -> dict:
+    """The child's work on ``stream`` (:func:`capture`'s), in this thread, into ``out``: each
+    message unpickled, its items fed to the child's recorder, a batch's end as ``_child``
+    has it, the close; thread CPU s of it, and the file's counters."""
+    import core.recording.process as P
+    with open(stream, "rb") as fh:
+        data = fh.read()
+    frames, at = [], 0
+    while at < len(data):
+        n = P._LEN.unpack_from(data, at)[0]
+        frames.append(data[at + 8:at + 8 + n])
+        at += 8 + n
+    _, frame_every, max_frames, flush_s, _ = pickle.loads(frames[0])
+    c0 = time.thread_time()
+    rec = P._ChildRecorder(out, frame_every=frame_every, max_pending_frames=max_frames,
+                           flush_s=flush_s, lossless=True)
+    for raw in frames[1:]:
+        msg = pickle.loads(raw)
+        if msg[0] == "close":
+            break
+        if msg[0] == "anchor":
+            if rec._anchor is None:
+                rec._anchor = msg[1]
+            continue
+        for ns, item in msg[1]:
+            rec.feed(ns, item)
+        rec._after_batch()
+    rec.close()
+    cpu = time.thread_time() - c0
+    st = rec.status()
+    return {"cpu": cpu, "messages": st["messages"], "bytes": os.path.getsize(out),
+            "failure": st["failure"], "error": st["error"]}
+
+
+def _messages(path: str) -> tuple[list, int]:
+    """A recording's messages as (topic, schema, log time, publish time, data), read by the
+    ``mcap`` package's own reader (its summary and CRCs checked), the recorder's status rows
+    left out and counted; the file's own name (the journal's Log messages say it) as
+    ``<file>``."""
+    from mcap.reader import make_reader
+    out, status, seq = [], 0, []
+    name = path.encode()
+    with open(path, "rb") as fh:
+        reader = make_reader(fh, validate_crcs=True)
+        for schema, channel, m in reader.iter_messages(log_time_order=False):
+            if channel.topic == "/sonarservo/recorder":
+                status += 1
+                seq.append(m.sequence)
+                continue
+            seq.append(m.sequence)
+            out.append((channel.topic, schema.name, m.log_time, m.publish_time,
+                        m.data.replace(name, b"<file>")))
+    # a message's sequence number counts the status rows before it (written once a second of
+    # wall time): the same numbers, 0, 1, 2, ..., over the whole file
+    assert sorted(seq) == list(range(len(seq))), path
+    return out, status
+
+
+def child(a: argparse.Namespace) -> int:
+    """``--child`` (module docstring)."""
+    tmp = tempfile.mkdtemp(prefix="bench-record-child-")
+    stream, d = a.stream or os.path.join(tmp, "stream.bin"), a.duration
+    if not (a.stream and os.path.exists(a.stream)):
+        capture(a.duration, a.seed, stream)
+    print(f"{'captured' if stream != a.stream else 'the stream of'} {d:g} s of paper-calm seed {a.seed}: "
+          f"{os.path.getsize(stream) / 1e6:.1f} MB handed to the child; load {os.getloadavg()[0]:.2f}", flush=True)
+    if a.profile:
+        import cProfile
+        import pstats
+        pr = cProfile.Profile(time.thread_time)
+        pr.enable()
+        got = feed(stream, os.path.join(tmp, "profiled.mcap"))
+        pr.disable()
+        print(f"under the profiler: {got['cpu'] / d * 1e3:.2f} ms CPU per simulated s")
+        pstats.Stats(pr).sort_stats("tottime").print_stats(a.top)
+        pstats.Stats(pr).sort_stats("cumulative").print_stats(a.top)
+        return 0
+    trees = {"this tree": _ROOT}
+    if a.compare_tree:
+        trees["other"] = str(Path(a.compare_tree).resolve())
+    got: dict = {k: [] for k in trees}
+    starts: dict = {k: [] for k in trees}
+    files = {}
+    for r in range(a.repeats):
+        for name in (list(trees) if r % 2 == 0 else list(trees)[::-1]):
+            out = os.path.join(tmp, f"{name.replace(' ', '-')}-{r}.mcap")
+            env = dict(os.environ, PYTHONPATH=trees[name])
+            res = subprocess.run([sys.executable, __file__, "--child-feed", stream, out, "--root", trees[name]],
+                                 capture_output=True, text=True, env=env, check=True)
+            one = json.loads(res.stdout.strip().splitlines()[-1])
+            got[name].append(one)
+            files.setdefault(name, out)
+            t0 = os.times()
+            subprocess.run([sys.executable, "-c", "import core.recording.process"], env=env, check=True,
+                           cwd=trees[name])
+            t1 = os.times()
+            starts[name].append(t1.children_user + t1.children_system - t0.children_user - t0.children_system)
+            print(f"round {r} {name}: child {one['cpu'] / d * 1e3:.2f} ms CPU per simulated s, "
+                  f"start-up {starts[name][-1] * 1e3:.0f} ms, {one['messages']} messages, "
+                  f"{one['bytes'] / 1e6:.2f} MB; load {os.getloadavg()[0]:.2f}", flush=True)
+            if one["failure"] or one["error"]:
+                print(f"  failure {one['failure']}, error {one['error']}")
+    med = statistics.median
+    for name, tree in trees.items():
+        c = [x["cpu"] / d * 1e3 for x in got[name]]
+        print(f"{name} ({tree}): child {med(c):.2f} ms CPU per simulated s (median of {len(c)}: "
+              f"{' '.join(f'{x:.2f}' for x in c)}); its imports {med(starts[name]) * 1e3:.0f} ms once "
+              f"({med(starts[name]) / d * 1e3:.2f} ms per simulated s of this run); "
+              f"file {got[name][0]['bytes'] / 1e6:.2f} MB")
+    if "other" in trees:
+        pairs = [b["cpu"] / o["cpu"] for b, o in zip(got["this tree"], got["other"])]
+        print(f"this tree / other, paired: median {med(pairs):.3f} ({' '.join(f'{x:.3f}' for x in pairs)})")
+        mine, mine_st = _messages(files["this tree"])
+        theirs, theirs_st = _messages(files["other"])
+        same = mine == theirs
+        print(f"files: {len(mine)} and {len(theirs)} messages (+ {mine_st} and {theirs_st} status rows); "
+              f"the same message for message: {same}")
+        if not same:
+            for i, (x, y) in enumerate(zip(mine, theirs)):
+                if x != y:
+                    print(f"  first difference at message {i}: {x[:4]} {x[4][:120]!r} / {y[:4]} {y[4][:120]!r}")
+                    break
+            return 1
+    return 0
+
+
 def main() -> int:
+    if "--child-feed" in sys.argv:   # one feed of --child's, in a fresh process of a tree
+        i = sys.argv.index("--child-feed")
+        print(json.dumps(feed(sys.argv[i + 1], sys.argv[i + 2])))
+        return 0
     ap = argparse.ArgumentParser()
-    ap.add_argument("--repeats", type=int, default=5, help="pairs of runs, off and on")
+    ap.add_argument("--repeats", type=int, default=5, help="pairs of runs, off and on (--child: feeds a tree)")
     ap.add_argument("--duration", type=float, default=20.0, help="simulated (= wall) s per run")
+    ap.add_argument("--child", action="store_true", help="the lockstep recorder's child alone (module docstring)")
+    ap.add_argument("--seed", type=int, default=3, help="--child: the run's seed")
+    ap.add_argument("--compare-tree", metavar="DIR", help="--child: also DIR's tree, alternated")
+    ap.add_argument("--profile", action="store_true", help="--child: one feed under cProfile")
+    ap.add_argument("--top", type=int, default=40, help="--profile: functions shown")
+    ap.add_argument("--stream", metavar="FILE", help="--child: the captured stream kept in FILE "
+                    "(made once if missing, then reused; --duration must be the run's)")
+    ap.add_argument("--root", metavar="DIR", help=argparse.SUPPRESS)
     a = ap.parse_args()
+    if a.child:
+        return child(a)
+    from tools.replay import load_inputs, replay
     # as `sonarservo core` runs its loop (core/server.py): the GIL handed back within 0.5 ms
     sys.setswitchinterval(0.0005)
     tmp = tempfile.mkdtemp(prefix="bench-record-")

@@ -99,7 +99,33 @@ def _fix_record(n: int, seed: int, reason: str = "ok") -> dict:
 def test_the_fix_scene_encoder_gives_the_json_encoders_bytes(n):
     for seed in range(3):
         rec = _fix_record(n, seed, reason='odd "spheres":[] reason')
-        assert X.wall_scene_bytes(rec, 1_700_000_000_123_456_789) == X.ENCODE(X.wall_scene(rec, 1_700_000_000_123_456_789)).encode()
+        want = X.ENCODE(X.wall_scene(rec, 1_700_000_000_123_456_789)).encode()
+        assert X.wall_scene_bytes(rec, 1_700_000_000_123_456_789) == want
+        # from the points' text taken once (the recorder's way), the same bytes, the fix's too
+        points = X.fix_points(rec)
+        assert (points is None) == (n == 0)
+        assert X.wall_scene_bytes(rec, 1_700_000_000_123_456_789, points) == want
+        assert X.fix_bytes(rec, points) == X.ENCODE(X.fix_message(rec)).encode()
+
+
+@pytest.mark.parametrize("points", [
+    [[1.0, float("nan")], [2.0, 3.0]], [[1.0, 2.0], [3, 4.0]], [[1.0, 2.0, 5.0]], [[1.0, 2.0], [3.0]],
+    [(1.0, 2.0)], [[1.0, True]], "no points", None])
+def test_a_fix_whose_points_are_not_pairs_of_finite_floats_is_encoded_the_encoders_way(points):
+    """Points with a NaN, an int, three or one coordinates, a tuple, a bool, none: no
+    points' text (fix_points None) and the fix and its scene encoded as before, the same bytes
+    (the scene leaves out what it cannot draw)."""
+    rec = _fix_record(2, 0, reason="\x00 the points") | {"points": points}
+    assert X.fix_points(rec) is None
+    assert _templated(X.fix_bytes, rec, None) == _encoded(X.fix_message(rec))
+    assert _templated(X.wall_scene_bytes, rec, 5) == _encoded(X.wall_scene(rec, 5))
+
+
+def test_a_fix_whose_reason_holds_the_points_mark_is_encoded_the_encoders_way():
+    rec = _fix_record(3, 1, reason="\x00 the points")
+    points = X.fix_points(rec)
+    assert points is not None
+    assert X.fix_bytes(rec, points) == X.ENCODE(X.fix_message(rec)).encode()
 
 
 def test_the_tick_encoder_gives_the_bytes_of_the_record_made_strict_json():
@@ -143,11 +169,11 @@ def test_a_real_time_recorder_writes_the_image_as_png_checked_by_the_same_crc():
     """The real-time writer's and the live view's image (item_messages(png=True)): a PNG that
     reads back to the frame's pixels; a PNG of other pixels under the same axes fails the CRC."""
     from core.recording import schemas as S
-    from core.recording.writer import item_messages
+    from core.recording.writer import item_messages, message_bytes
     fr = _frame(40, 16, 3)
     out = list(item_messages(("poll", 1.0, True, [fr], 0, 0), lambda t: int(t * 1e9), png=True))
     (img,) = [m for topic, _, _, m, _ in out if topic == S.IMAGE_TOPIC]
-    (axes,) = [m for topic, _, _, m, _ in out if topic == S.SONAR_TOPIC]
+    (axes,) = [json.loads(message_bytes(m)) for topic, _, _, m, _ in out if topic == S.SONAR_TOPIC]
     assert img["format"] == "png" and [s["title"] for topic, s, *_ in out if topic == S.IMAGE_TOPIC] == ["foxglove.CompressedImage"]
     assert np.array_equal(codec.frame_from_json(axes, img).image, fr.image)
     other = M.SonarFrame(t=fr.t, image=fr.image ^ np.uint8(1), bearings=fr.bearings, range_start=0.3, bin_m=0.02)
@@ -183,3 +209,48 @@ def test_a_frames_bearings_with_an_int_or_a_null_read_as_floats_and_nan():
     assert odd.bearings.dtype == np.float64 and odd.bearings[0] == -1.0 and math.isnan(odd.bearings[1])
     with pytest.raises(TypeError):
         codec.frame_from_json({**axes, "bearings": [[-1.0], 0.0, 1.0]}, image)
+
+
+def _encoded(d: dict) -> bytes | str:
+    """The recorder's encoder's bytes of a message, or the error it raises (its class)."""
+    try:
+        return X.ENCODE(d).encode()
+    except (ValueError, TypeError) as exc:
+        return type(exc).__name__
+
+
+def _templated(f, *a) -> bytes | str:
+    try:
+        return f(*a)
+    except (ValueError, TypeError) as exc:
+        return type(exc).__name__
+
+
+def test_each_samples_template_gives_the_encoders_bytes_of_its_dict():
+    """codec.sample_bytes (a class's template, each value written as the encoder writes it)
+    against the encoder of sample_to_json's dict, for every recorded sample class: NaN and
+    infinity (null), ints and numpy scalars in float fields, escapes and % in strings, a bool."""
+    nan, inf = math.nan, math.inf
+    samples = [M.GyroSample(1.5, 0.25, True), M.GyroSample(nan, -inf, False), M.GyroSample(1, 2, True),
+               M.GyroSample(np.float64(0.1), np.float32(0.3), True),
+               M.DvlSample(0.02, 0.1, -0.2, 1e-20, True, 3.0), M.DvlSample(0.02, 1e300, nan, -0.0, False, inf),
+               M.AttitudeSample(1.0, 0.1, 0.2, 1 / 3), M.DepthSample(2.0, 1.25),
+               M.AutopilotState(1.0, True, 'GUIDED \u00e9"\\%s'), M.AutopilotText(1.0, "info", "x\n\ty%d\u2028"),
+               M.DeviceRefusal(1.0, "dvl", "u 9 m/s > 3 (100 %)")]
+    for s in samples:
+        want = X.ENCODE(codec.sample_to_json(s)).encode()
+        assert codec.sample_bytes(s) == want, s
+    assert codec.sample_bytes(M.GyroSample(1.0, 0.5, True)) == b'{"t":1.0,"r":0.5,"valid":true}'
+
+
+def test_the_polls_and_the_frames_axes_bytes_are_the_encoders_of_their_dicts():
+    """build.poll_bytes and codec.frame_bytes (its bearings' text kept from frame to frame)
+    against the encoder of the dicts they stand for; a NaN the encoder refuses is refused."""
+    for t, armed, n, dropped, skipped in [(1.0, True, 3, 0, 1), (0.1 + 0.2, False, 0, 2, 0), (math.nan, True, 1, 0, 0)]:
+        want = _encoded({"t": t, "armed": armed, "n": n, "frames_dropped": dropped, "frames_skipped": skipped})
+        assert _templated(X.poll_bytes, t, armed, n, dropped, skipped) == want
+    fr = _frame(20, 9, 1)
+    odd = M.SonarFrame(t=math.nan, image=fr.image, bearings=np.array([0.1, math.nan, -0.3, 1e-7, 2, 3, 4, 5, 6.5]),
+                       range_start=0.0, bin_m=0.05, truth=None, source='a "sim"', sound_speed=math.inf)
+    for f in (fr, odd, fr, _frame(20, 9, 2)):   # the same bearings again: from the kept text
+        assert codec.frame_bytes(f) == X.ENCODE(codec.frame_to_json(f)).encode()

@@ -143,23 +143,116 @@ def wall_scene(rec: dict, ns: int) -> dict:
 
 #: the one encoder of every message: compact JSON, no NaN or infinity (ValueError)
 ENCODE = json.JSONEncoder(separators=(",", ":"), allow_nan=False).encode
+_isfinite = math.isfinite
+_float_repr, _int_repr = float.__repr__, int.__repr__
+#: a string as ENCODE writes it (ASCII, escaped): the encoder's own function
+_string_text = getattr(json.encoder, "c_encode_basestring_ascii", None) or json.encoder.encode_basestring_ascii
+
+
+def value_text(v: Any) -> str:
+    """One value as ``ENCODE`` writes it, the same text (a float as ``float.__repr__``, a bool
+    or None as its literal, an int as ``int.__repr__``, a string escaped by the encoder's own
+    function), without the encoder's set-up for a whole message: what the templates of
+    :func:`core.recording.codec.sample_bytes` fill in. Anything else (a NaN, which it refuses
+    with ValueError, a subclass, a container) is ``ENCODE`` of it."""
+    c = v.__class__
+    if c is float:
+        if _isfinite(v):
+            return _float_repr(v)
+    elif c is bool:
+        return "true" if v else "false"
+    elif c is int:
+        return _int_repr(v)
+    elif c is str:
+        return _string_text(v)
+    elif v is None:
+        return "null"
+    return ENCODE(v)
+
+
+def template(names: Any) -> str:
+    """A JSON object of the keys ``names`` in order, each value a ``%s`` to fill in (with
+    :func:`value_text`): ``ENCODE``'s text of that object (keys written by it, and any ``%``
+    in them doubled)."""
+    return "{" + ",".join(ENCODE(str(n)).replace("%", "%%") + ":%s" for n in names) + "}"
+
+
+#: the ``sonarservo.Poll`` message's text around its values (:func:`poll_bytes`)
+_POLL = template(("t", "armed", "n", "frames_dropped", "frames_skipped"))
+
+
+def poll_bytes(t: Any, armed: Any, n: Any, dropped: Any, skipped: Any) -> bytes:
+    """The ``sonarservo.Poll`` message ``{"t", "armed", "n", "frames_dropped",
+    "frames_skipped"}`` encoded: the same bytes as ``ENCODE`` of it."""
+    return (_POLL % (value_text(t), value_text(armed), value_text(n), value_text(dropped),
+                     value_text(skipped))).encode()
 _MARK = "\x00 a number"
 #: a sphere's JSON around its X and Y, inlier and not: the encoder's own text of :func:`_sphere`
 _SPHERE_TEXT = {m: tuple(ENCODE(_sphere(_MARK, _MARK, m)).split(ENCODE(_MARK))) for m in (True, False)}
 
 
-def wall_scene_bytes(rec: dict, ns: int) -> bytes:
+#: a sphere's JSON as a format of its X and Y text, inlier and not
+_SPHERE_FORMAT = {m: "{}".join(t.replace("{", "{{").replace("}", "}}") for t in _SPHERE_TEXT[m])
+                  for m in (True, False)}
+
+
+def fix_points(rec: dict) -> tuple[tuple, tuple, list, list] | None:
+    """A recorded fix's points as the engine gives them (``points``: a list of ``[X, Y]`` of
+    finite floats), as their X, their Y and the text of each as ``ENCODE`` writes a float
+    (``float.__repr__``, taken once for the fix's message and its scene: :func:`fix_bytes`,
+    :func:`wall_scene_bytes`); None for any other (no points, one not a pair of finite
+    floats: the slow way then, the same bytes)."""
+    pts = rec.get("points")
+    if pts.__class__ is not list or not pts or set(map(type, pts)) != {list} or set(map(len, pts)) != {2}:
+        return None
+    xs, ys = zip(*pts)
+    if set(map(type, xs)) != {float} or set(map(type, ys)) != {float} or not (
+            all(map(_isfinite, xs)) and all(map(_isfinite, ys))):
+        return None
+    return xs, ys, list(map(_float_repr, xs)), list(map(_float_repr, ys))
+
+
+_POINTS_MARK = "\x00 the points"
+
+
+def fix_bytes(rec: dict, points: tuple | None = None) -> bytes:
+    """:func:`fix_message` of ``rec`` as its message's JSON, the same bytes as ``ENCODE`` of it:
+    its points (``points``: :func:`fix_points` of it, None: the encoder's way) written from
+    their text."""
+    msg = fix_message(rec)
+    if points is None or "points" not in msg:
+        return ENCODE(msg).encode()
+    msg["points"] = _POINTS_MARK
+    text, mark = ENCODE(msg), ENCODE(_POINTS_MARK)
+    if text.count(mark) != 1:   # a string in the record holding the mark's text: the encoder's way
+        return ENCODE(fix_message(rec)).encode()
+    return text.replace(mark, f"[[{'],['.join(map('{},{}'.format, points[2], points[3]))}]]").encode()
+
+
+def wall_scene_bytes(rec: dict, ns: int, points: tuple | None = None) -> bytes:
     """:func:`wall_scene` as its message's JSON, the same bytes as ``ENCODE`` of it, for a
     tenth of the time: the spheres (a fix's 200 returns) written from their encoded template,
-    each return's X and Y as the encoder writes a float (``float.__repr__``)."""
-    pts = _points(rec)
+    each return's X and Y as the encoder writes a float (``float.__repr__``; ``points``: the
+    fix's :func:`fix_points`, their text already taken)."""
+    if points is None:
+        pts = _points(rec)
+    else:
+        mask = rec.get("points_inlier")
+        xs, ys = points[0], points[1]
+        if not (isinstance(mask, list) and len(mask) == len(xs)):
+            mask = [True] * len(xs)
+        pts = list(zip(xs, ys, map(bool, mask)))
     text = ENCODE(_scene(rec, ns, pts, []))
     if not pts:
         return text.encode()
-    spheres = []
-    for X, Y, inlier in pts:
-        a, b, c = _SPHERE_TEXT[inlier]
-        spheres.append(f"{a}{X!r}{b}{Y!r}{c}")
+    if points is None:
+        spheres = []
+        for X, Y, inlier in pts:
+            a, b, c = _SPHERE_TEXT[inlier]
+            spheres.append(f"{a}{X!r}{b}{Y!r}{c}")
+    else:
+        fmt = _SPHERE_FORMAT
+        spheres = [fmt[m].format(X, Y) for X, Y, (_, _, m) in zip(points[2], points[3], pts)]
     # the entity's first "spheres" key: a string value holding it would be escaped (\")
     return text.replace('"spheres":[]', f'"spheres":[{",".join(spheres)}]', 1).encode()
 

@@ -21,6 +21,9 @@ import numpy as np
 
 from core import messages as M
 from core.jsonable import jsonable
+from core.recording.build import ENCODE as _encode, value_text as _value_text
+
+_isfinite, _float_repr = math.isfinite, float.__repr__
 
 SAMPLE_TYPES = {c.__name__: c for c in (M.DvlSample, M.GyroSample, M.AttitudeSample, M.DepthSample,
                                         M.SonarFrame, M.AutopilotState, M.AutopilotText,
@@ -48,6 +51,64 @@ def sample_to_json(s: Any) -> dict:
         floats = _FLOATS[cls.__name__]
         spec = _FIELDS[cls] = tuple((f.name, f.name in floats) for f in fields(s))
     return {name: (_num(getattr(s, name)) if is_float else getattr(s, name)) for name, is_float in spec}
+
+
+#: per sample class: its message's text around its values, its fields' values (one getter)
+#: and whether each is a float field (:func:`sample_bytes`)
+_TEXT: dict[type, tuple[str, Any, tuple[bool, ...]]] = {}
+
+
+def _float_text(v: Any) -> str:
+    """A float field's value as :func:`sample_to_json` and the encoder write it (``_num``:
+    made a float, null where not finite)."""
+    v = v if v.__class__ is float else float(v)
+    return _float_repr(v) if _isfinite(v) else "null"
+
+
+def sample_bytes(s: Any) -> bytes:
+    """:func:`sample_to_json` of a sample as its message's JSON, the same bytes as the
+    recorder's encoder gives of it (``core.recording.build.ENCODE``), from its class's
+    template (the encoder's text of its keys) with each value as the encoder writes it
+    (:func:`core.recording.build.value_text`), without the dict and the encoder's set-up
+    per sample; a beam as ``ENCODE`` of :func:`beam_to_json`."""
+    cls = type(s)
+    spec = _TEXT.get(cls)
+    if spec is None:
+        if cls.__name__ == "SonarBeam":
+            return _encode(beam_to_json(s)).encode()
+        import operator
+        from core.recording.build import template
+        floats = _FLOATS[cls.__name__]
+        names = tuple(f.name for f in fields(s))
+        get = operator.attrgetter(*names) if len(names) > 1 else (lambda o, n=names[0]: (getattr(o, n),))
+        spec = _TEXT[cls] = (template(names), get, tuple(n in floats for n in names))
+    text, get, floats = spec
+    return (text % tuple([_float_text(v) if is_float else _value_text(v)
+                          for v, is_float in zip(get(s), floats)])).encode()
+
+
+#: a frame's bearings as their JSON text, by their bytes (a sonar's are the same frame after frame)
+_BEARINGS: dict[bytes, str] = {}
+_BEARINGS_MARK = "\x00 the bearings"
+
+
+def frame_bytes(fr: M.SonarFrame) -> bytes:
+    """:func:`frame_to_json` of a frame as its message's JSON, the same bytes as the recorder's
+    encoder gives of it, its bearings (256 floats, the same for every frame of a sonar) encoded
+    once and kept by their bytes."""
+    b = np.asarray(fr.bearings, float)
+    key = b.tobytes()
+    text = _BEARINGS.get(key)
+    if text is None:
+        if len(_BEARINGS) >= 8:
+            _BEARINGS.clear()
+        text = _BEARINGS[key] = _encode([_num(x) for x in b.tolist()])
+    truth = None if fr.truth is None else {"x": _num(fr.truth.x), "psi": _num(fr.truth.psi)}
+    head = _encode({"t": _num(fr.t), "bearings": _BEARINGS_MARK, "range_start": _num(fr.range_start),
+                    "bin_m": _num(fr.bin_m), "source": fr.source, "truth": truth, "n_bins": fr.n_bins,
+                    "n_beams": fr.n_beams, "sound_speed": _num(fr.sound_speed), "image_crc32": image_crc32(fr)})
+    # the first occurrence is the bearings' (the keys before them hold no string)
+    return head.replace(_encode(_BEARINGS_MARK), text, 1).encode()
 
 
 def frame_to_json(fr: M.SonarFrame) -> dict:
@@ -159,10 +220,9 @@ def image_message_bytes(fr: M.SonarFrame, ns: int) -> bytes:
     gives (``core.recording.build.ENCODE``), without that encoder scanning the base64 text
     (a frame's 130 kB) for characters to escape, which base64 has none of: ``data``, the
     message's last field, written in after the rest."""
-    from core.recording.build import ENCODE
     img = _pixels(fr)
     rows, cols = img.shape
-    head = ENCODE({"timestamp": stamp(ns), "frame_id": "sonar_image", "width": int(cols), "height": int(rows),
+    head = _encode({"timestamp": stamp(ns), "frame_id": "sonar_image", "width": int(cols), "height": int(rows),
                    "encoding": "mono8", "step": int(cols), "data": ""})
     return head[:-2].encode() + base64.b64encode(img) + b'"}'
 

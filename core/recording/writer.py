@@ -251,7 +251,7 @@ class McapRecorder(LoopPaced, FrameSelection, EngineRecorder):
     def __init__(self, path: str | Path, frame_every: int = 1, max_pending_frames: int = MAX_PENDING_FRAMES,
                  max_pending: int = MAX_PENDING, flush_s: float = FLUSH_S, lossless: bool = False,
                  lock: Any = None) -> None:
-        from mcap.writer import CompressionType, Writer
+        from core.recording.mcapfile import ChunkedWriter
         from core.recording.recover import RecordingLock
         self.path = str(path)
         if int(frame_every) < 0:
@@ -267,8 +267,9 @@ class McapRecorder(LoopPaced, FrameSelection, EngineRecorder):
         self.frame_every = int(frame_every)
         self.lossless = bool(lossless)
         self.max_pending_frames, self.max_pending, self.flush_s = max_pending_frames, max_pending, flush_s
-        # lz4: fast enough for a 768 kB frame every 0.5 s in the writer thread
-        self._w = Writer(self._fh, chunk_size=8 << 20, compression=CompressionType.LZ4)
+        # lz4: fast enough for a 768 kB frame every 0.5 s in the writer thread; the mcap
+        # package's layout, its records packed at once (core.recording.mcapfile)
+        self._w = ChunkedWriter(self._fh, chunk_size=8 << 20, compression="lz4")
         self._w.start(profile="", library=f"sonarservo {software_version()['sonarservo']}")
         self._q: queue.SimpleQueue = queue.SimpleQueue()
         self._pending = 0            # items queued (approximate: += in the loop, -= in the writer)
@@ -485,8 +486,7 @@ class McapRecorder(LoopPaced, FrameSelection, EngineRecorder):
     def _msg(self, topic: str, schema: dict, t: float, msg: dict, ns: int | None = None) -> None:
         ns = self._log_ns(t) if ns is None else ns
         data = msg if type(msg) is bytes else message_bytes(msg)
-        self._w.add_message(channel_id=self._channel(topic, schema), log_time=ns, publish_time=ns,
-                            sequence=self._seq, data=data)
+        self._w.add_message(self._channel(topic, schema), ns, data, ns, self._seq)
         self._seq += 1
         self._made += 1
         self._built += 1
@@ -676,16 +676,15 @@ def item_messages(item: tuple, log_ns: Any, pause: Any = _nothing, want: Any = _
     ------
     (topic, schema, t, msg, ns)
         ``ns`` None: the log time is ``log_ns(t)``. ``msg`` a dict, or its JSON already
-        encoded (bytes: the image, the tick and the fix's scene, from the encoders of
-        :mod:`core.recording.codec` and :mod:`core.recording.build`, the same bytes as
-        :func:`message_bytes` of their dicts).
+        encoded (bytes: the poll, the samples, the frame's axes and image, the tick and the
+        fix's scene, from the encoders of :mod:`core.recording.codec` and
+        :mod:`core.recording.build`, the same bytes as :func:`message_bytes` of their dicts).
     """
     what = item[0]
     if what == "poll":
         _, t, armed, samples, dropped, skipped = item
         if want(S.POLL_TOPIC):
-            yield S.POLL_TOPIC, S.POLL_SCHEMA, t, {"t": t, "armed": armed, "n": len(samples),
-                                                   "frames_dropped": dropped, "frames_skipped": skipped}, None
+            yield S.POLL_TOPIC, S.POLL_SCHEMA, t, X.poll_bytes(t, armed, len(samples), dropped, skipped), None
         for s in samples:
             name = type(s).__name__
             if name == "SonarFrame":
@@ -699,13 +698,13 @@ def item_messages(item: tuple, log_ns: Any, pause: Any = _nothing, want: Any = _
                         pause()
                         yield S.IMAGE_TOPIC, S.IMAGE_SCHEMA, s.t, codec.image_message_bytes(s, ns), ns
                 if want(S.SONAR_TOPIC):
-                    yield S.SONAR_TOPIC, S.SAMPLE_SCHEMAS[name], s.t, codec.frame_to_json(s), None
+                    yield S.SONAR_TOPIC, S.SAMPLE_SCHEMAS[name], s.t, codec.frame_bytes(s), None
             elif name not in S.SAMPLE_TOPICS:  # a sample type with no topic: not recorded
                 continue
             else:
                 topic = f"{S.INPUT}/{S.SAMPLE_TOPICS[name]}"
                 if want(topic):
-                    yield topic, S.SAMPLE_SCHEMAS[name], s.t, codec.sample_to_json(s), None
+                    yield topic, S.SAMPLE_SCHEMAS[name], s.t, codec.sample_bytes(s), None
     elif what == "health":
         _, t, health = item
         if want(S.HEALTH_TOPIC):
@@ -735,11 +734,12 @@ def item_messages(item: tuple, log_ns: Any, pause: Any = _nothing, want: Any = _
         if kind == "tick":
             yield S.TICK_TOPIC, S.TICK_SCHEMA, t, {k: v for k, v in rec.items() if k != "kind"}, None
         elif kind == "fix":
+            points = X.fix_points(rec)   # the points' text, once for the two
             if want(S.FIX_TOPIC):
-                yield S.FIX_TOPIC, S.FIX_SCHEMA, t, X.fix_message(rec), None
+                yield S.FIX_TOPIC, S.FIX_SCHEMA, t, X.fix_bytes(rec, points), None
             if want(S.SCENE_TOPIC):
                 pause()  # the scene (every return) is the longest message to build
-                yield S.SCENE_TOPIC, S.SCENE_UPDATE_SCHEMA, t, X.wall_scene_bytes(rec, ns), None
+                yield S.SCENE_TOPIC, S.SCENE_UPDATE_SCHEMA, t, X.wall_scene_bytes(rec, ns, points), None
         else:
             log = {"mode": X.mode_log, "alert": X.alert_log, "command": X.command_log}.get(kind)
             if log is not None and want(f"{S.PREFIX}/{kind}"):

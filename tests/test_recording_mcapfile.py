@@ -1,0 +1,89 @@
+"""The recorder's MCAP writer (core/recording/mcapfile.py) against the ``mcap`` package's own.
+
+The same calls through :class:`ChunkedWriter` and ``mcap.writer.Writer`` must give the same
+bytes (the package's layout: chunks, message indexes, metadata, the summary and its CRC), and
+the package's reader must read them back with its CRCs checked.
+"""
+from __future__ import annotations
+
+import io
+import random
+
+import pytest
+from mcap.reader import make_reader
+from mcap.writer import CompressionType, Writer
+
+from core.recording.mcapfile import ChunkedWriter
+
+
+def _script(seed: int) -> list:
+    """A writer's calls: schemas and channels registered between messages (log times out of
+    order, one of 3 kB), metadata in mid-chunk, flushes, a flush with nothing in the chunk."""
+    rnd = random.Random(seed)
+    calls: list = [("start", "", "sonarservo test")]
+    calls.append(("schema", "s.A", "jsonschema", b'{"type":"object"}'))
+    calls.append(("channel", "/a", "json", 1, {}))
+    t = 1_700_000_000_000_000_000
+    for i in range(400):
+        if i == 50:
+            calls.append(("schema", "s.B", "jsonschema", b"{}" * 40))
+            calls.append(("channel", "/b", "json", 2, {"k": "v", "other": "\u00e9t\u00e9"}))
+        if i in (120, 121, 300):
+            calls.append(("flush",))
+        if i in (77, 250):
+            calls.append(("metadata", f"header{i}", {"t": "1.5", "kind": "header", "text": "x" * i}))
+        t += rnd.randint(-2_000_000, 20_000_000)
+        ch = 1 if i < 50 else rnd.choice((1, 2))
+        n = 3000 if i % 97 == 0 else rnd.randint(0, 200)
+        calls.append(("message", ch, t, bytes(rnd.getrandbits(8) for _ in range(n)), t + 5, i))
+    return calls
+
+
+def _run(w, calls: list) -> None:
+    for c in calls:
+        if c[0] == "start":
+            w.start(profile=c[1], library=c[2])
+        elif c[0] == "schema":
+            w.register_schema(name=c[1], encoding=c[2], data=c[3])
+        elif c[0] == "channel":
+            w.register_channel(topic=c[1], message_encoding=c[2], schema_id=c[3], metadata=c[4])
+        elif c[0] == "message":
+            w.add_message(channel_id=c[1], log_time=c[2], data=c[3], publish_time=c[4], sequence=c[5])
+        elif c[0] == "metadata":
+            w.add_metadata(name=c[1], data=c[2])
+        elif c[0] == "flush":
+            w.flush()
+    w.finish()
+
+
+@pytest.mark.parametrize("compression", ["lz4", ""])
+@pytest.mark.parametrize("chunk_size", [4096, 1 << 20])
+def test_the_recorders_writer_gives_the_mcap_packages_bytes(compression, chunk_size):
+    calls = _script(7)
+    ours, theirs = io.BytesIO(), io.BytesIO()
+    _run(ChunkedWriter(ours, chunk_size=chunk_size, compression=compression), calls)
+    _run(Writer(theirs, chunk_size=chunk_size,
+                compression=CompressionType.LZ4 if compression else CompressionType.NONE), calls)
+    assert len(ours.getvalue()) > 40_000
+    assert ours.getvalue() == theirs.getvalue()
+
+
+def test_the_mcap_reader_reads_every_message_back_crcs_checked():
+    calls = _script(11)
+    buf = io.BytesIO()
+    _run(ChunkedWriter(buf, chunk_size=4096, compression="lz4"), calls)
+    buf.seek(0)
+    reader = make_reader(buf, validate_crcs=True)
+    got = [(ch.topic, m.log_time, m.publish_time, m.sequence, m.data)
+           for _, ch, m in reader.iter_messages(log_time_order=False)]
+    want = [({1: "/a", 2: "/b"}[c[1]], c[2], c[4], c[5], c[3]) for c in calls if c[0] == "message"]
+    assert got == want
+    summary = reader.get_summary()
+    assert summary.statistics.message_count == 400
+    assert summary.statistics.chunk_count > 10
+    assert [m.name for m in reader.iter_metadata()] == ["header77", "header250"]
+
+
+def test_a_chunk_compression_other_than_lz4_or_none_is_refused():
+    with pytest.raises(ValueError, match="zstd"):
+        ChunkedWriter(io.BytesIO(), compression="zstd")
