@@ -97,8 +97,11 @@ def _fix_record(n: int, seed: int, reason: str = "ok") -> dict:
 
 @pytest.mark.parametrize("n", [0, 1, 2, 200])
 def test_the_fix_scene_encoder_gives_the_json_encoders_bytes(n):
-    for seed in range(3):
+    masks = [None, [True] * n, [False] * n, "no mask", [True] * (n + 1)]   # None: the record's own, mixed
+    for seed, mask in [(s, m) for s in range(3) for m in masks]:
         rec = _fix_record(n, seed, reason='odd "spheres":[] reason')
+        if mask is not None:
+            rec["points_inlier"] = mask
         want = X.ENCODE(X.wall_scene(rec, 1_700_000_000_123_456_789)).encode()
         assert X.wall_scene_bytes(rec, 1_700_000_000_123_456_789) == want
         # from the points' text taken once (the recorder's way), the same bytes, the fix's too

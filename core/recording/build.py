@@ -192,10 +192,6 @@ _SPHERE_TEXT = {m: tuple(ENCODE(_sphere(_MARK, _MARK, m)).split(ENCODE(_MARK))) 
 
 
 #: a sphere's JSON as a format of its X and Y text, inlier and not
-_SPHERE_FORMAT = {m: "{}".join(t.replace("{", "{{").replace("}", "}}") for t in _SPHERE_TEXT[m])
-                  for m in (True, False)}
-
-
 def fix_points(rec: dict) -> tuple[tuple, tuple, list, list] | None:
     """A recorded fix's points as the engine gives them (``points``: a list of ``[X, Y]`` of
     finite floats), as their X, their Y and the text of each as ``ENCODE`` writes a float
@@ -226,7 +222,7 @@ def fix_bytes(rec: dict, points: tuple | None = None) -> bytes:
     text, mark = ENCODE(msg), ENCODE(_POINTS_MARK)
     if text.count(mark) != 1:   # a string in the record holding the mark's text: the encoder's way
         return ENCODE(fix_message(rec)).encode()
-    return text.replace(mark, f"[[{'],['.join(map('{},{}'.format, points[2], points[3]))}]]").encode()
+    return text.replace(mark, f"[[{'],['.join(map(','.join, zip(points[2], points[3])))}]]").encode()
 
 
 def wall_scene_bytes(rec: dict, ns: int, points: tuple | None = None) -> bytes:
@@ -239,9 +235,8 @@ def wall_scene_bytes(rec: dict, ns: int, points: tuple | None = None) -> bytes:
     else:
         mask = rec.get("points_inlier")
         xs, ys = points[0], points[1]
-        if not (isinstance(mask, list) and len(mask) == len(xs)):
-            mask = [True] * len(xs)
-        pts = list(zip(xs, ys, map(bool, mask)))
+        inlier = list(map(bool, mask)) if isinstance(mask, list) and len(mask) == len(xs) else [True] * len(xs)
+        pts = list(zip(xs, ys, inlier))
     text = ENCODE(_scene(rec, ns, pts, []))
     if not pts:
         return text.encode()
@@ -250,11 +245,15 @@ def wall_scene_bytes(rec: dict, ns: int, points: tuple | None = None) -> bytes:
         for X, Y, inlier in pts:
             a, b, c = _SPHERE_TEXT[inlier]
             spheres.append(f"{a}{X!r}{b}{Y!r}{c}")
+        body = ",".join(spheres)
+    elif all(inlier) or not any(inlier):   # one colour (nearly every fix): joined without a loop
+        a, b, c = _SPHERE_TEXT[inlier[0]]
+        body = a + (c + "," + a).join(map(b.join, zip(points[2], points[3]))) + c
     else:
-        fmt = _SPHERE_FORMAT
-        spheres = [fmt[m].format(X, Y) for X, Y, (_, _, m) in zip(points[2], points[3], pts)]
+        body = ",".join([f"{_SPHERE_TEXT[m][0]}{X}{_SPHERE_TEXT[m][1]}{Y}{_SPHERE_TEXT[m][2]}"
+                         for X, Y, m in zip(points[2], points[3], inlier)])
     # the entity's first "spheres" key: a string value holding it would be escaped (\")
-    return text.replace('"spheres":[]', f'"spheres":[{",".join(spheres)}]', 1).encode()
+    return text.replace('"spheres":[]', f'"spheres":[{body}]', 1).encode()
 
 
 def tick_bytes(t: float, rec: dict) -> bytes:

@@ -81,6 +81,7 @@ WINDOW_SHARE = 0.5      # ... to this share of the loop's period after the tick 
 TICK_SHARE = 0.25       # a tick is taken to last this share of the period before the writer looks again
 MAX_DEFER_S = 0.05      # and waits no longer than this for such a window
 RATE_WINDOW_S = 2.0     # the health row's rate: messages written per second over this long
+CHUNK_BYTES = 1 << 20   # a chunk is closed once its records pass this size (or every flush_s)
 _clock, _sleep = time.perf_counter, time.sleep  # the writer's pacing (tests inject a clock)
 _open_output = open  # how the file is opened (a test gives a simulated full disk)
 _STOP = object()   # what a recorder's close queues: the worker drains up to it and ends
@@ -88,7 +89,7 @@ _STOP = object()   # what a recorder's close queues: the worker drains up to it 
 
 def frame_count(samples: Any) -> int:
     """How many sonar frames a poll's samples hold."""
-    return sum(1 for s in samples if type(s) is M.SonarFrame)
+    return list(map(type, samples)).count(M.SonarFrame)
 
 
 def frames_in(item: tuple) -> int:
@@ -179,6 +180,8 @@ class LoopPaced:
     def _await_window(self) -> None:
         """Wait (at most ``MAX_DEFER_S``) until the loop is idle: its last tick ended at least
         ``WINDOW_OPEN_S`` ago and the next is not due for a while (module docstring)."""
+        if self.lossless:
+            return  # a loop with no deadline: nothing to keep clear of
         give_up = _clock() + MAX_DEFER_S
         while True:
             now = _clock()
@@ -268,8 +271,11 @@ class McapRecorder(LoopPaced, FrameSelection, EngineRecorder):
         self.lossless = bool(lossless)
         self.max_pending_frames, self.max_pending, self.flush_s = max_pending_frames, max_pending, flush_s
         # lz4: fast enough for a 768 kB frame every 0.5 s in the writer thread; the mcap
-        # package's layout, its records packed at once (core.recording.mcapfile)
-        self._w = ChunkedWriter(self._fh, chunk_size=8 << 20, compression="lz4")
+        # package's layout, its records packed at once (core.recording.mcapfile). Chunks of
+        # CHUNK_BYTES: a lockstep run fills 8 MB ones (its 0.5 s of wall time is a minute of
+        # data), whose joining and LZ4 ran out of the processor's cache (1.5 against 0.9 ms per
+        # simulated s for a paper-calm run's 51 MB; docs/PERFORMANCE.md)
+        self._w = ChunkedWriter(self._fh, chunk_size=CHUNK_BYTES, compression="lz4")
         self._w.start(profile="", library=f"sonarservo {software_version()['sonarservo']}")
         self._q: queue.SimpleQueue = queue.SimpleQueue()
         self._pending = 0            # items queued (approximate: += in the loop, -= in the writer)
