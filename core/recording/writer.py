@@ -490,15 +490,36 @@ class McapRecorder(LoopPaced, FrameSelection, EngineRecorder):
         return self._last_ns
 
     def _msg(self, topic: str, schema: dict, t: float, msg: dict, ns: int | None = None) -> None:
-        ns = self._log_ns(t) if ns is None else ns
-        data = msg if type(msg) is bytes else message_bytes(msg)
-        self._w.add_message(self._channel(topic, schema), ns, data, ns, self._seq)
-        self._seq += 1
-        self._made += 1
-        self._built += 1
-        self._built_bytes += len(data)
-        if t is not None and math.isfinite(t) and (self._built_t is None or t > self._built_t):
-            self._built_t = float(t)
+        """One message written (:meth:`_msgs`)."""
+        self._msgs(((topic, schema, t, msg, ns),))
+
+    def _msgs(self, messages: Any) -> None:
+        """Messages ``(topic, schema, t, msg, ns)`` (:func:`item_messages`'), each written into
+        the chunk in progress as it comes, with the next sequence number (``ns`` None: the log
+        time of core time ``t``; ``msg`` a dict or its JSON, :func:`message_bytes`): an item's
+        messages in one loop, the writer's and the counters' names looked up once."""
+        add, channels, log_ns, finite = self._w.add_message, self._channels, self._log_ns, math.isfinite
+        latest = self._built_t
+        try:
+            for topic, schema, t, msg, ns in messages:
+                if ns is None:
+                    ns = log_ns(t)
+                data = msg if msg.__class__ is bytes else message_bytes(msg)
+                cid = channels.get(topic)
+                if cid is None:
+                    cid = self._channel(topic, schema)
+                seq = self._seq
+                add(cid, ns, data, ns, seq)
+                self._seq = seq + 1
+                self._made += 1
+                self._built += 1
+                self._built_bytes += len(data)
+                if topic == S.SONAR_TOPIC:
+                    self.frames += 1
+                if t is not None and finite(t) and (latest is None or t > latest):
+                    latest = float(t)
+        finally:
+            self._built_t = latest
 
     def _fail(self, exc: OSError, doing: str = "") -> None:
         """The file cannot be written: the recording stops (module docstring)."""
@@ -622,12 +643,8 @@ class McapRecorder(LoopPaced, FrameSelection, EngineRecorder):
                                                                **jsonable(payload or {})}))
             return
         try:
-            for topic, schema, t, msg, ns in item_messages(item, self._log_ns, self._await_window,
-                                                           src=self.path, line=lambda: self._seq,
-                                                           png=self.png_images):
-                self._msg(topic, schema, t, msg, ns)
-                if topic == S.SONAR_TOPIC:
-                    self.frames += 1
+            self._msgs(item_messages(item, self._log_ns, self._await_window, src=self.path,
+                                     line=lambda: self._seq, png=self.png_images))
         finally:  # its frames free their places, written or not (a lossless loop waits on them)
             self._pending_frames -= frames_in(item)
 
