@@ -224,7 +224,7 @@ def image_message_bytes(fr: M.SonarFrame, ns: int) -> bytes:
     rows, cols = img.shape
     head = _encode({"timestamp": stamp(ns), "frame_id": "sonar_image", "width": int(cols), "height": int(rows),
                    "encoding": "mono8", "step": int(cols), "data": ""})
-    return head[:-2].encode() + base64.b64encode(img) + b'"}'
+    return b"".join((head[:-2].encode(), base64.b64encode(img), b'"}'))   # the base64 copied once
 
 
 def _f(v: Any) -> float:
