@@ -87,7 +87,6 @@ class ChunkedWriter:
         self._parts: list = []             # the chunk in progress: its records' bytes
         self._size = 0                     # ... their length
         self._index: dict[int, list] = {}  # channel id -> [log time, offset, log time, offset, ...]
-        self._t0 = self._t1 = 0            # the chunk's first and last log time
         self._schemas: list[bytes] = []    # the Schema and Channel records (the summary repeats them)
         self._channels: list[bytes] = []
         self._counts: dict[int, int] = {}  # messages a channel
@@ -129,14 +128,7 @@ class ChunkedWriter:
         index = self._index.get(channel_id)
         if index is None:
             index = self._index[channel_id] = []
-        if not self._index_count:
-            self._t0 = self._t1 = log_time
-        elif log_time < self._t0:
-            self._t0 = log_time
-        elif log_time > self._t1:
-            self._t1 = log_time
-        index.append(log_time)
-        index.append(size)
+        index += (log_time, size)   # the chunk's first and last log time taken from these at its close
         self._index_count += 1
         parts = self._parts
         parts.append(_MESSAGE.pack(MESSAGE, _MESSAGE_HEAD + n, channel_id, sequence, log_time, publish_time))
@@ -220,7 +212,9 @@ class ChunkedWriter:
         records, its ChunkIndex kept for the summary; the statistics taken."""
         if not self._index_count:
             return
-        parts, size, t0, t1 = self._parts, self._size, self._t0, self._t1
+        parts, size = self._parts, self._size
+        t0 = min(min(e[0::2]) for e in self._index.values())
+        t1 = max(max(e[0::2]) for e in self._index.values())
         if self.compression:
             raw = b"".join(parts)
             crc = zlib.crc32(raw)
