@@ -186,12 +186,13 @@ def poll_bytes(t: Any, armed: Any, n: Any, dropped: Any, skipped: Any) -> bytes:
     "frames_skipped"}`` encoded: the same bytes as ``ENCODE`` of it."""
     return (_POLL % (value_text(t), value_text(armed), value_text(n), value_text(dropped),
                      value_text(skipped))).encode()
+
+
 _MARK = "\x00 a number"
 #: a sphere's JSON around its X and Y, inlier and not: the encoder's own text of :func:`_sphere`
 _SPHERE_TEXT = {m: tuple(ENCODE(_sphere(_MARK, _MARK, m)).split(ENCODE(_MARK))) for m in (True, False)}
 
 
-#: a sphere's JSON as a format of its X and Y text, inlier and not
 def fix_points(rec: dict) -> tuple[tuple, tuple, list, list] | None:
     """A recorded fix's points as the engine gives them (``points``: a list of ``[X, Y]`` of
     finite floats), as their X, their Y and the text of each as ``ENCODE`` writes a float

@@ -4,8 +4,9 @@
 summary with its offsets and CRC) writes for the same calls, byte for byte
 (tests/test_recording_mcapfile.py compares the two), for a fraction of its work a message:
 the package builds a ``Message`` dataclass, updates its statistics and its chunk's index, and
-writes the record through five stream calls (each a ``struct.pack``) and two seeks, some 8 us a
-message, a third of what the lockstep recorder's child spent (29 000 messages in a 120 s run).
+writes the record through five stream calls (each a ``struct.pack``) and two seeks: 2 of the
+lockstep recorder's child's 10 ms per simulated second (29 000 messages in a 120 s run; 37 %
+of it under cProfile).
 Here a message is one ``struct.pack`` of its record's header and its data kept as it is: a
 chunk is a list of byte strings, joined once when it is closed (for LZ4 and its CRC) or, with
 no compression, written as they are (a frame's 130 kB of base64 never copied again). The
