@@ -160,9 +160,11 @@ def capture(duration: float, seed: int, stream: str) -> float:
         kept.append(P._LEN.pack(len(data)) + data)
         return data
     P._dumps = tee
+    tmp = tempfile.mkdtemp(prefix="bench-record-child-")
+    _TMP.append(tmp)
     try:
         run_scenario(load_scenario("paper-calm"), seed, duration, keep_series=False,
-                     record=os.path.join(tempfile.mkdtemp(prefix="bench-record-"), "run.mcap"))
+                     record=os.path.join(tmp, "run.mcap"))
     finally:
         P._dumps = dumps
     with open(stream, "wb") as fh:
@@ -231,6 +233,7 @@ def _messages(path: str) -> tuple[list, int]:
 def child(a: argparse.Namespace) -> int:
     """``--child`` (module docstring)."""
     tmp = tempfile.mkdtemp(prefix="bench-record-child-")
+    _TMP.append(tmp)
     stream, d = a.stream or os.path.join(tmp, "stream.bin"), a.duration
     if not (a.stream and os.path.exists(a.stream)):
         capture(a.duration, a.seed, stream)
@@ -261,6 +264,8 @@ def child(a: argparse.Namespace) -> int:
                                  capture_output=True, text=True, env=env, check=True)
             one = json.loads(res.stdout.strip().splitlines()[-1])
             got[name].append(one)
+            if name in files:
+                os.unlink(out)   # the first file of each tree is kept, for the comparison
             files.setdefault(name, out)
             t0 = os.times()
             subprocess.run([sys.executable, "-c", "import core.recording.process"], env=env, check=True,
@@ -296,6 +301,19 @@ def child(a: argparse.Namespace) -> int:
     return 0
 
 
+def _child(a: argparse.Namespace) -> int:
+    """``--child``, its files removed after (the stream kept where ``--stream`` names it)."""
+    import shutil
+    try:
+        return child(a)
+    finally:
+        for d in _TMP:
+            shutil.rmtree(d, ignore_errors=True)
+
+
+_TMP: list = []   # the scratch folders --child made
+
+
 def main() -> int:
     if "--child-feed" in sys.argv:   # one feed of --child's, in a fresh process of a tree
         i = sys.argv.index("--child-feed")
@@ -314,7 +332,7 @@ def main() -> int:
     ap.add_argument("--root", metavar="DIR", help=argparse.SUPPRESS)
     a = ap.parse_args()
     if a.child:
-        return child(a)
+        return _child(a)
     from tools.replay import load_inputs, replay
     # as `sonarservo core` runs its loop (core/server.py): the GIL handed back within 0.5 ms
     sys.setswitchinterval(0.0005)

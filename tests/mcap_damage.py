@@ -63,8 +63,8 @@ def flip_image_bit(src: str | Path, dst: str | Path, nth: int = 0) -> dict:
     raw = bytearray(Path(src).read_bytes())
     topics = _channels(src)
     seen = 0
-    for c in chunks(src):
-        msgs = _messages(c.chunk)
+    in_chunks = [(c, _messages(c.chunk)) for c in chunks(src)]
+    for ci, (c, msgs) in enumerate(in_chunks):
         for i, m in enumerate(msgs):
             if topics.get(m.channel_id) != S.IMAGE_TOPIC:
                 continue
@@ -82,7 +82,10 @@ def flip_image_bit(src: str | Path, dst: str | Path, nth: int = 0) -> dict:
                 first, end = idat + 4 + n_idat // 2, idat + 4 + n_idat - 12
             else:   # raw pixels
                 first, end = len(data) // 2, len(data) - 12
-            axes = next(json.loads(bytes(n.data)) for n in msgs[i + 1:] if topics.get(n.channel_id) == S.SONAR_TOPIC)
+            # the frame's axes: the sonar message after it (in the next chunk where the image
+            # has a chunk of its own, as the recorder writes it)
+            after = msgs[i + 1:] + [n for _, later in in_chunks[ci + 1:] for n in later]
+            axes = next(json.loads(bytes(n.data)) for n in after if topics.get(n.channel_id) == S.SONAR_TOPIC)
             for k in range(first, end):
                 pos = 4 * (k // 3) + 1             # a base64 character inside this byte's quantum
                 ch = b64[pos]

@@ -87,3 +87,41 @@ def test_the_mcap_reader_reads_every_message_back_crcs_checked():
 def test_a_chunk_compression_other_than_lz4_or_none_is_refused():
     with pytest.raises(ValueError, match="zstd"):
         ChunkedWriter(io.BytesIO(), compression="zstd")
+
+
+def test_an_uncompressed_channels_messages_go_in_chunks_of_their_own_and_read_back_in_order(tmp_path):
+    """A channel marked uncompressed (the recorder's sonar image), each of its messages put in a
+    chunk of its own: those stored as they are, the others in LZ4 chunks; the mcap package's reader
+    (CRCs checked) and the recorder's own reader read every message back in the file's order."""
+    import json
+    from core.recording.reader import read_recording
+    path = tmp_path / "split.mcap"
+    with open(path, "wb") as fh:
+        w = ChunkedWriter(fh, chunk_size=None, compression="lz4")
+        w.start(library="test")
+        w.register_schema("s", "jsonschema", b"{}")
+        a = w.register_channel("/a", "json", 1)
+        img = w.register_channel("/img", "json", 1)
+        w.uncompressed(img)
+        want = []
+        for i in range(30):
+            topic, cid = ("/img", img) if i % 7 == 3 else ("/a", a)
+            data = json.dumps({"i": i, "pad": "x" * (5000 if cid == img else 10)}).encode()
+            if cid == img:
+                w.flush()   # in a chunk of its own, as the recorder writes an image
+            w.add_message(cid, 1000 + i, data, 1000 + i, i)
+            if cid == img:
+                w.flush()
+            want.append((topic, i, data))
+            if i == 20:
+                w.flush()
+        w.finish()
+    with open(path, "rb") as fh:
+        reader = make_reader(fh, validate_crcs=True)
+        got = [(ch.topic, m.sequence, m.data) for _, ch, m in reader.iter_messages(log_time_order=False)]
+        chunks = reader.get_summary().chunk_indexes
+    assert got == want
+    assert [c.compression for c in chunks].count("") == 4 and {c.compression for c in chunks} == {"", "lz4"}
+    assert all(c.uncompressed_size > 5000 for c in chunks if c.compression == "")
+    rec = read_recording(path)
+    assert [(m.topic, m.data["i"]) for m in rec.messages] == [(t, i) for t, i, _ in want]

@@ -68,20 +68,21 @@ class ChunkedWriter:
     stream : binary file
         Where the file goes (written from its start: offsets count from the first byte
         written here).
-    chunk_size : int
-        A chunk is closed once its records pass this many bytes (and at :meth:`flush`).
+    chunk_size : int or None
+        A chunk is closed once its records pass this many bytes (and at :meth:`flush`; None:
+        at :meth:`flush` only, the caller watching :attr:`size`).
     compression : str
         The chunks' compression: ``"lz4"`` (LZ4 frame) or ``""`` (none).
     """
 
-    def __init__(self, stream: BinaryIO, chunk_size: int = 1 << 20, compression: str = "lz4") -> None:
+    def __init__(self, stream: BinaryIO, chunk_size: int | None = 1 << 20, compression: str = "lz4") -> None:
         if compression not in ("lz4", ""):
             raise ValueError(f"MCAP chunk compression {compression!r}: lz4 or none ('')")
         if compression == "lz4":
             import lz4.frame
             self._compress: Any = lz4.frame.compress
         self._out = stream
-        self.chunk_size = int(chunk_size)
+        self.chunk_size = float("inf") if chunk_size is None else int(chunk_size)
         self.compression = compression
         self._pos = 0                      # bytes written to the stream so far
         self._data: list = []              # the records not in a chunk, waiting to be written
@@ -95,6 +96,7 @@ class ChunkedWriter:
         self._start = self._end = 0
         self._chunk_indexes: list[bytes] = []
         self._metadata_indexes: list[bytes] = []
+        self._alone: set[int] = set()      # channels whose messages go in uncompressed chunks of their own
 
     # ------------------------------------------------------------------ the records
     def start(self, profile: str = "", library: str = "") -> None:
@@ -120,6 +122,18 @@ class ChunkedWriter:
         self._channels.append(rec)
         self._chunk_record(rec)
         return cid
+
+    def uncompressed(self, channel_id: int) -> None:
+        """A chunk holding messages of channel ``channel_id`` only (and of other channels
+        marked so) stored uncompressed: for data that compression does not shrink (a sonar
+        image's base64 or PNG), which it would only cost the time of and copy. The caller puts
+        such a message in a chunk of its own by a :meth:`flush` before and after it."""
+        self._alone.add(channel_id)
+
+    @property
+    def size(self) -> int:
+        """Bytes of records in the chunk in progress."""
+        return self._size
 
     def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int,
                     sequence: int = 0) -> None:
@@ -216,7 +230,8 @@ class ChunkedWriter:
         parts, size = self._parts, self._size
         t0 = min(min(e[0::2]) for e in self._index.values())
         t1 = max(max(e[0::2]) for e in self._index.values())
-        if self.compression:
+        compression = "" if self._alone and self._alone.issuperset(self._index) else self.compression
+        if compression:
             raw = b"".join(parts)
             crc = zlib.crc32(raw)
             records = [self._compress(raw)]
@@ -226,7 +241,7 @@ class ChunkedWriter:
                 crc = zlib.crc32(p, crc)
             records = parts
         stored = sum(map(len, records))
-        comp = _string(self.compression)
+        comp = _string(compression)
         body = _CHUNK.pack(t0, t1, size, crc) + comp + _U64.pack(stored)
         self._write_data()
         chunk_at = self._pos

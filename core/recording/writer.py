@@ -275,7 +275,7 @@ class McapRecorder(LoopPaced, FrameSelection, EngineRecorder):
         # CHUNK_BYTES: a lockstep run fills 8 MB ones (its 0.5 s of wall time is a minute of
         # data), whose joining and LZ4 ran out of the processor's cache (1.5 against 0.9 ms per
         # simulated s for a paper-calm run's 51 MB; docs/PERFORMANCE.md)
-        self._w = ChunkedWriter(self._fh, chunk_size=CHUNK_BYTES, compression="lz4")
+        self._w = ChunkedWriter(self._fh, chunk_size=None, compression="lz4")   # closed by _msgs and _flush
         self._w.start(profile="", library=f"sonarservo {software_version()['sonarservo']}")
         self._q: queue.SimpleQueue = queue.SimpleQueue()
         self._pending = 0            # items queued (approximate: += in the loop, -= in the writer)
@@ -472,6 +472,10 @@ class McapRecorder(LoopPaced, FrameSelection, EngineRecorder):
                     name=name, encoding="jsonschema", data=S.schema_data(schema))
             cid = self._channels[topic] = self._w.register_channel(
                 topic=topic, message_encoding="json", schema_id=self._schemas[name])
+            if topic == S.IMAGE_TOPIC:
+                # a sonar image's base64 (or PNG) does not compress: LZ4 bought 0.3 % of it for
+                # most of its time (docs/PERFORMANCE.md), so each goes in a chunk of its own (_msgs)
+                self._w.uncompressed(cid)
         return cid
 
     def _log_ns(self, t: float | None) -> int:
@@ -497,29 +501,33 @@ class McapRecorder(LoopPaced, FrameSelection, EngineRecorder):
         """Messages ``(topic, schema, t, msg, ns)`` (:func:`item_messages`'), each written into
         the chunk in progress as it comes, with the next sequence number (``ns`` None: the log
         time of core time ``t``; ``msg`` a dict or its JSON, :func:`message_bytes`): an item's
-        messages in one loop, the writer's and the counters' names looked up once."""
-        add, channels, log_ns, finite = self._w.add_message, self._channels, self._log_ns, math.isfinite
-        latest = self._built_t
-        try:
-            for topic, schema, t, msg, ns in messages:
-                if ns is None:
-                    ns = log_ns(t)
-                data = msg if msg.__class__ is bytes else message_bytes(msg)
-                cid = channels.get(topic)
-                if cid is None:
-                    cid = self._channel(topic, schema)
-                seq = self._seq
-                add(cid, ns, data, ns, seq)
-                self._seq = seq + 1
-                self._made += 1
-                self._built += 1
-                self._built_bytes += len(data)
-                if topic == S.SONAR_TOPIC:
-                    self.frames += 1
-                if t is not None and finite(t) and (latest is None or t > latest):
-                    latest = float(t)
-        finally:
-            self._built_t = latest
+        messages in one loop, the writer's and the counters' names looked up once. The chunk
+        is closed here past ``CHUNK_BYTES`` and around a sonar image (in one of its own,
+        uncompressed), so that what is counted written is what the file holds."""
+        w = self._w
+        add, channels, log_ns, finite = w.add_message, self._channels, self._log_ns, math.isfinite
+        image = S.IMAGE_TOPIC
+        for topic, schema, t, msg, ns in messages:
+            if ns is None:
+                ns = log_ns(t)
+            data = msg if msg.__class__ is bytes else message_bytes(msg)
+            cid = channels.get(topic)
+            if cid is None:
+                cid = self._channel(topic, schema)
+            if topic == image:
+                self._chunk_out()   # the image in a chunk of its own (``_channel``)
+            seq = self._seq
+            add(cid, ns, data, ns, seq)
+            self._seq = seq + 1
+            self._made += 1
+            self._built += 1
+            self._built_bytes += len(data)
+            if topic == S.SONAR_TOPIC:
+                self.frames += 1
+            if t is not None and finite(t) and (self._built_t is None or t > self._built_t):
+                self._built_t = float(t)
+            if topic == image or w.size > CHUNK_BYTES:
+                self._chunk_out()
 
     def _fail(self, exc: OSError, doing: str = "") -> None:
         """The file cannot be written: the recording stops (module docstring)."""
@@ -627,13 +635,29 @@ class McapRecorder(LoopPaced, FrameSelection, EngineRecorder):
             return
         except Exception as exc:  # noqa: BLE001
             self.error = f"{type(exc).__name__}: {exc}"
+        self._written()
+
+    def _chunk_out(self) -> None:
+        """The chunk in progress closed and handed to the operating system within an item's
+        messages (past ``CHUNK_BYTES``, or around a sonar image, which goes in an uncompressed
+        chunk of its own): as :meth:`_flush`, a file that cannot be written raising OSError
+        for the item's own handling (:meth:`_write_item`)."""
+        self._w.flush()
+        self._written(policy=False)
+
+    def _written(self, policy: bool = True) -> None:
+        """The messages built so far count as written (their chunks handed to the operating
+        system); ``policy``: a flush of the ``flush_s`` policy, whose time is kept (the next
+        is due ``flush_s`` after it, with the status row; a chunk closed within an item's
+        messages leaves it as it is)."""
         self.messages += self._built
         self.bytes += self._built_bytes
         if self._built_t is not None:
             self.last_good_t = self._built_t if self.last_good_t is None else max(self.last_good_t, self._built_t)
         self._built = self._built_bytes = 0
         self._built_t = None
-        self._last_flush = time.monotonic()
+        if policy:
+            self._last_flush = time.monotonic()
 
     def _handle(self, item: tuple, X: Any) -> None:
         what = item[0]
