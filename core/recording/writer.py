@@ -81,6 +81,7 @@ WINDOW_SHARE = 0.5      # ... to this share of the loop's period after the tick 
 TICK_SHARE = 0.25       # a tick is taken to last this share of the period before the writer looks again
 MAX_DEFER_S = 0.05      # and waits no longer than this for such a window
 RATE_WINDOW_S = 2.0     # the health row's rate: messages written per second over this long
+CHUNK_BYTES = 1 << 20   # a chunk is closed once its records pass this size (or every flush_s)
 _clock, _sleep = time.perf_counter, time.sleep  # the writer's pacing (tests inject a clock)
 _open_output = open  # how the file is opened (a test gives a simulated full disk)
 _STOP = object()   # what a recorder's close queues: the worker drains up to it and ends
@@ -88,7 +89,7 @@ _STOP = object()   # what a recorder's close queues: the worker drains up to it 
 
 def frame_count(samples: Any) -> int:
     """How many sonar frames a poll's samples hold."""
-    return sum(1 for s in samples if type(s) is M.SonarFrame)
+    return list(map(type, samples)).count(M.SonarFrame)
 
 
 def frames_in(item: tuple) -> int:
@@ -179,6 +180,8 @@ class LoopPaced:
     def _await_window(self) -> None:
         """Wait (at most ``MAX_DEFER_S``) until the loop is idle: its last tick ended at least
         ``WINDOW_OPEN_S`` ago and the next is not due for a while (module docstring)."""
+        if self.lossless:
+            return  # a loop with no deadline: nothing to keep clear of
         give_up = _clock() + MAX_DEFER_S
         while True:
             now = _clock()
@@ -251,7 +254,7 @@ class McapRecorder(LoopPaced, FrameSelection, EngineRecorder):
     def __init__(self, path: str | Path, frame_every: int = 1, max_pending_frames: int = MAX_PENDING_FRAMES,
                  max_pending: int = MAX_PENDING, flush_s: float = FLUSH_S, lossless: bool = False,
                  lock: Any = None) -> None:
-        from mcap.writer import CompressionType, Writer
+        from core.recording.mcapfile import ChunkedWriter
         from core.recording.recover import RecordingLock
         self.path = str(path)
         if int(frame_every) < 0:
@@ -267,8 +270,12 @@ class McapRecorder(LoopPaced, FrameSelection, EngineRecorder):
         self.frame_every = int(frame_every)
         self.lossless = bool(lossless)
         self.max_pending_frames, self.max_pending, self.flush_s = max_pending_frames, max_pending, flush_s
-        # lz4: fast enough for a 768 kB frame every 0.5 s in the writer thread
-        self._w = Writer(self._fh, chunk_size=8 << 20, compression=CompressionType.LZ4)
+        # lz4: fast enough for a 768 kB frame every 0.5 s in the writer thread; the mcap
+        # package's layout, its records packed at once (core.recording.mcapfile). Chunks of
+        # CHUNK_BYTES: a lockstep run fills 8 MB ones (its 0.5 s of wall time is a minute of
+        # data), whose joining and LZ4 ran out of the processor's cache (1.5 against 0.9 ms per
+        # simulated s for a paper-calm run's 51 MB; docs/PERFORMANCE.md)
+        self._w = ChunkedWriter(self._fh, chunk_size=None, compression="lz4")   # closed by _msgs and _flush
         self._w.start(profile="", library=f"sonarservo {software_version()['sonarservo']}")
         self._q: queue.SimpleQueue = queue.SimpleQueue()
         self._pending = 0            # items queued (approximate: += in the loop, -= in the writer)
@@ -465,6 +472,10 @@ class McapRecorder(LoopPaced, FrameSelection, EngineRecorder):
                     name=name, encoding="jsonschema", data=S.schema_data(schema))
             cid = self._channels[topic] = self._w.register_channel(
                 topic=topic, message_encoding="json", schema_id=self._schemas[name])
+            if topic == S.IMAGE_TOPIC:
+                # a sonar image's base64 (or PNG) does not compress: LZ4 bought 0.3 % of it for
+                # most of its time (docs/PERFORMANCE.md), so each goes in a chunk of its own (_msgs)
+                self._w.uncompressed(cid)
         return cid
 
     def _log_ns(self, t: float | None) -> int:
@@ -483,16 +494,40 @@ class McapRecorder(LoopPaced, FrameSelection, EngineRecorder):
         return self._last_ns
 
     def _msg(self, topic: str, schema: dict, t: float, msg: dict, ns: int | None = None) -> None:
-        ns = self._log_ns(t) if ns is None else ns
-        data = msg if type(msg) is bytes else message_bytes(msg)
-        self._w.add_message(channel_id=self._channel(topic, schema), log_time=ns, publish_time=ns,
-                            sequence=self._seq, data=data)
-        self._seq += 1
-        self._made += 1
-        self._built += 1
-        self._built_bytes += len(data)
-        if t is not None and math.isfinite(t) and (self._built_t is None or t > self._built_t):
-            self._built_t = float(t)
+        """One message written (:meth:`_msgs`)."""
+        self._msgs(((topic, schema, t, msg, ns),))
+
+    def _msgs(self, messages: Any) -> None:
+        """Messages ``(topic, schema, t, msg, ns)`` (:func:`item_messages`'), each written into
+        the chunk in progress as it comes, with the next sequence number (``ns`` None: the log
+        time of core time ``t``; ``msg`` a dict or its JSON, :func:`message_bytes`): an item's
+        messages in one loop, the writer's and the counters' names looked up once. The chunk
+        is closed here past ``CHUNK_BYTES`` and around a sonar image (in one of its own,
+        uncompressed), so that what is counted written is what the file holds."""
+        w = self._w
+        add, channels, log_ns, finite = w.add_message, self._channels, self._log_ns, math.isfinite
+        image = S.IMAGE_TOPIC
+        for topic, schema, t, msg, ns in messages:
+            if ns is None:
+                ns = log_ns(t)
+            data = msg if msg.__class__ is bytes else message_bytes(msg)
+            cid = channels.get(topic)
+            if cid is None:
+                cid = self._channel(topic, schema)
+            if topic == image:
+                self._chunk_out()   # the image in a chunk of its own (``_channel``)
+            seq = self._seq
+            add(cid, ns, data, ns, seq)
+            self._seq = seq + 1
+            self._made += 1
+            self._built += 1
+            self._built_bytes += len(data)
+            if topic == S.SONAR_TOPIC:
+                self.frames += 1
+            if t is not None and finite(t) and (self._built_t is None or t > self._built_t):
+                self._built_t = float(t)
+            if topic == image or w.size > CHUNK_BYTES:
+                self._chunk_out()
 
     def _fail(self, exc: OSError, doing: str = "") -> None:
         """The file cannot be written: the recording stops (module docstring)."""
@@ -600,13 +635,29 @@ class McapRecorder(LoopPaced, FrameSelection, EngineRecorder):
             return
         except Exception as exc:  # noqa: BLE001
             self.error = f"{type(exc).__name__}: {exc}"
+        self._written()
+
+    def _chunk_out(self) -> None:
+        """The chunk in progress closed and handed to the operating system within an item's
+        messages (past ``CHUNK_BYTES``, or around a sonar image, which goes in an uncompressed
+        chunk of its own): as :meth:`_flush`, a file that cannot be written raising OSError
+        for the item's own handling (:meth:`_write_item`)."""
+        self._w.flush()
+        self._written(policy=False)
+
+    def _written(self, policy: bool = True) -> None:
+        """The messages built so far count as written (their chunks handed to the operating
+        system); ``policy``: a flush of the ``flush_s`` policy, whose time is kept (the next
+        is due ``flush_s`` after it, with the status row; a chunk closed within an item's
+        messages leaves it as it is)."""
         self.messages += self._built
         self.bytes += self._built_bytes
         if self._built_t is not None:
             self.last_good_t = self._built_t if self.last_good_t is None else max(self.last_good_t, self._built_t)
         self._built = self._built_bytes = 0
         self._built_t = None
-        self._last_flush = time.monotonic()
+        if policy:
+            self._last_flush = time.monotonic()
 
     def _handle(self, item: tuple, X: Any) -> None:
         what = item[0]
@@ -616,12 +667,8 @@ class McapRecorder(LoopPaced, FrameSelection, EngineRecorder):
                                                                **jsonable(payload or {})}))
             return
         try:
-            for topic, schema, t, msg, ns in item_messages(item, self._log_ns, self._await_window,
-                                                           src=self.path, line=lambda: self._seq,
-                                                           png=self.png_images):
-                self._msg(topic, schema, t, msg, ns)
-                if topic == S.SONAR_TOPIC:
-                    self.frames += 1
+            self._msgs(item_messages(item, self._log_ns, self._await_window, src=self.path,
+                                     line=lambda: self._seq, png=self.png_images))
         finally:  # its frames free their places, written or not (a lossless loop waits on them)
             self._pending_frames -= frames_in(item)
 
@@ -676,16 +723,15 @@ def item_messages(item: tuple, log_ns: Any, pause: Any = _nothing, want: Any = _
     ------
     (topic, schema, t, msg, ns)
         ``ns`` None: the log time is ``log_ns(t)``. ``msg`` a dict, or its JSON already
-        encoded (bytes: the image, the tick and the fix's scene, from the encoders of
-        :mod:`core.recording.codec` and :mod:`core.recording.build`, the same bytes as
-        :func:`message_bytes` of their dicts).
+        encoded (bytes: the poll, the samples, the frame's axes and image, the tick and the
+        fix's scene, from the encoders of :mod:`core.recording.codec` and
+        :mod:`core.recording.build`, the same bytes as :func:`message_bytes` of their dicts).
     """
     what = item[0]
     if what == "poll":
         _, t, armed, samples, dropped, skipped = item
         if want(S.POLL_TOPIC):
-            yield S.POLL_TOPIC, S.POLL_SCHEMA, t, {"t": t, "armed": armed, "n": len(samples),
-                                                   "frames_dropped": dropped, "frames_skipped": skipped}, None
+            yield S.POLL_TOPIC, S.POLL_SCHEMA, t, X.poll_bytes(t, armed, len(samples), dropped, skipped), None
         for s in samples:
             name = type(s).__name__
             if name == "SonarFrame":
@@ -699,13 +745,13 @@ def item_messages(item: tuple, log_ns: Any, pause: Any = _nothing, want: Any = _
                         pause()
                         yield S.IMAGE_TOPIC, S.IMAGE_SCHEMA, s.t, codec.image_message_bytes(s, ns), ns
                 if want(S.SONAR_TOPIC):
-                    yield S.SONAR_TOPIC, S.SAMPLE_SCHEMAS[name], s.t, codec.frame_to_json(s), None
+                    yield S.SONAR_TOPIC, S.SAMPLE_SCHEMAS[name], s.t, codec.frame_bytes(s), None
             elif name not in S.SAMPLE_TOPICS:  # a sample type with no topic: not recorded
                 continue
             else:
                 topic = f"{S.INPUT}/{S.SAMPLE_TOPICS[name]}"
                 if want(topic):
-                    yield topic, S.SAMPLE_SCHEMAS[name], s.t, codec.sample_to_json(s), None
+                    yield topic, S.SAMPLE_SCHEMAS[name], s.t, codec.sample_bytes(s), None
     elif what == "health":
         _, t, health = item
         if want(S.HEALTH_TOPIC):
@@ -735,11 +781,12 @@ def item_messages(item: tuple, log_ns: Any, pause: Any = _nothing, want: Any = _
         if kind == "tick":
             yield S.TICK_TOPIC, S.TICK_SCHEMA, t, {k: v for k, v in rec.items() if k != "kind"}, None
         elif kind == "fix":
+            points = X.fix_points(rec)   # the points' text, once for the two
             if want(S.FIX_TOPIC):
-                yield S.FIX_TOPIC, S.FIX_SCHEMA, t, X.fix_message(rec), None
+                yield S.FIX_TOPIC, S.FIX_SCHEMA, t, X.fix_bytes(rec, points), None
             if want(S.SCENE_TOPIC):
                 pause()  # the scene (every return) is the longest message to build
-                yield S.SCENE_TOPIC, S.SCENE_UPDATE_SCHEMA, t, X.wall_scene_bytes(rec, ns), None
+                yield S.SCENE_TOPIC, S.SCENE_UPDATE_SCHEMA, t, X.wall_scene_bytes(rec, ns, points), None
         else:
             log = {"mode": X.mode_log, "alert": X.alert_log, "command": X.command_log}.get(kind)
             if log is not None and want(f"{S.PREFIX}/{kind}"):
