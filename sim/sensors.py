@@ -524,11 +524,32 @@ class SensorSuite:
             If the first tick is before the previous call's last.
         """
         if world is not self._world:            # (a World is frozen)
-            self._world = world
-            self._st[_FLOOR] = float(world.floor_depth)
-            self._st[_HEAD] = self.config.depth_wave_pressure and world.waves is not None
+            self.set_world(world)
+        i, m, short = sensor_ticks_nb(rows, k0, dt_ms, self._st, self._sched, self._noise,
+                                      self._out, 0, 0)
+        return self.samples_after(k0, dt_ms, rows, i, m, short)
+
+    def set_world(self, world: World) -> None:
+        """The world whose floor (the DVL's altitude) and waves (the depth port's head) the
+        samples read from now on (:meth:`sample_ticks` calls it when its world changes)."""
+        self._world = world
+        self._st[_FLOOR] = float(world.floor_depth)
+        self._st[_HEAD] = self.config.depth_wave_pressure and world.waves is not None
+
+    def samples_after(self, k0: int, dt_ms: int, rows: np.ndarray, i: int, m: int,
+                      short: int) -> list[Sample]:
+        """:meth:`sample_ticks` after :func:`sensor_ticks_nb`'s first call on its arrays
+        (``self._st``, ``_sched``, ``_noise``, ``_out``) returned ``(i, m, short)``: the
+        rest of the ticks (a sensor's next noise rows drawn, or more room) and the sample
+        objects of the rows. The simulator's compiled step
+        (:func:`sim.simulator.step_ticks_nb`) makes that first call in its own.
+
+        Raises
+        ------
+        ValueError
+            If the first tick is before the previous call's last.
+        """
         out = self._out
-        i, m, short = sensor_ticks_nb(rows, k0, dt_ms, self._st, self._sched, self._noise, out, 0, 0)
         while short >= 0:                       # a sensor's next noise rows, or more room
             if short == 5:
                 raise ValueError(f"SensorSuite.sample: t={(k0 + i) * dt_ms / 1000.0} s is before "
@@ -541,7 +562,7 @@ class SensorSuite:
                                           out, i, m)
         self._m = m
         samples = []
-        append = samples.append
+        append, head = samples.append, self._st[_HEAD] != 0.0
         for r in out[:m].tolist():              # the sample objects of the rows
             j = r[0]
             if j == 1.0:
@@ -549,7 +570,7 @@ class SensorSuite:
             elif j == 2.0:
                 append(_attitude_sample(r[1], r[2], r[3], r[4]))
             elif j == 3.0:
-                append(_depth_sample(r[1], r[2]) if not self._st[_HEAD] else self._depth_with_head(r))
+                append(_depth_sample(r[1], r[2]) if not head else self._depth_with_head(r))
             elif r[6]:
                 append(_dvl_sample(r[1], r[2], r[3], r[4], True, r[5]))
             else:

@@ -39,8 +39,11 @@ import numpy as np
 
 from core.fossen import SONAR_LEVER_ARM
 from core.messages import SonarDetection, SonarFrame, WallTruth
+from numba import njit
+
 from sim.dynamics import (ACTUATED, HULL_STATIONS, P_VC, VehicleModel, J1, near_obstacle_nb,
                           rk4_ticks_nb)
+from sim.sensors import sensor_ticks_nb
 from sim.params import make_params
 from sim.waves import WaveComponents
 from sim.world import HULL_HALF_AXIS_M, HULL_RADIUS_M, World, _face, hull_contact
@@ -124,6 +127,31 @@ def _obstacles(world: World, radius_m: float, half_axis_m: float) -> tuple:
     posts = np.array([(p.point[0], p.point[1], reach + p.radius) for p in world.posts],
                      float).reshape(-1, 3)
     return world, (radius_m, half_axis_m), faces, posts
+
+
+@njit(cache=True)
+def step_ticks_nb(buf, Wv, k0, n, faces, posts, rows, dt_ms, st, sched, noise, out):  # pragma: no cover - compiled
+    """A step's ``n`` physics ticks and its sensors' samples in one compiled call
+    (:meth:`Simulator.step`): :func:`sim.dynamics.rk4_ticks_nb` from tick ``k0``, and when
+    it did every tick without coming near an obstacle or failing (nothing to resolve
+    between the ticks), :func:`sim.sensors.sensor_ticks_nb` on their states ``rows`` ((n, 12))
+    at ticks ``k0 + 1``, ... (``st``, ``sched``, ``noise``, ``out``: the sensor suite's
+    arrays). The same two functions the simulator calls one after the other otherwise, on
+    the same arrays: the same bits. It compiles both in, and numba's cache notices a change
+    of this file only: ``tests/test_sim_loop.py`` checks it against the two called apart.
+
+    Returns
+    -------
+    (int, bool, bool, int, int, int)
+        rk4_ticks_nb's ticks done, near, failed; then sensor_ticks_nb's ticks done, rows
+        written and why it stopped (-1: all done), or (-1, 0, -1) when the sensors were
+        not sampled.
+    """
+    done, near, failed = rk4_ticks_nb(buf, Wv, k0, n, faces, posts, rows)
+    if done != n or near or failed:
+        return done, near, failed, -1, 0, -1
+    i, m, short = sensor_ticks_nb(rows, k0 + 1, dt_ms, st, sched, noise, out, 0, 0)
+    return done, near, failed, i, m, short
 
 
 def _vec(name: str, v: Any, n: int) -> np.ndarray:
@@ -472,7 +500,9 @@ class Simulator:
         to a tick that brings the hull within reach of an obstacle, whose contact is resolved
         before the next; each tick's sensors and sonar are then sampled on its own state (after
         its contact's projection) and time, in tick order, the sensors' of all the ticks in
-        one call (they do not act on the physics).
+        one call (they do not act on the physics). When no tick comes near an obstacle (the
+        lockstep's every step but a contact's) the ticks and the sensors' call are one
+        compiled call, :func:`step_ticks_nb`.
 
         Raises
         ------
@@ -496,26 +526,51 @@ class Simulator:
             rows = self._rows = np.empty((n, 12))
         buf, Wv = model._buf, model.Wv
         k_first, done_all = model.k + 1, 0    # the ticks done, their states in rows[:done_all]
+        sensors = self.sensors
+        if sensors is not None and rows.shape[0] == n and sensors._world is self.world:
+            # the physics ticks and, when nothing stopped them, the sensors' samples in one
+            # compiled call (step_ticks_nb; the lockstep's every step)
+            k = model.k
+            done, near, failed, i, m, short = step_ticks_nb(
+                buf, Wv, k, n, faces, posts, rows, self.dt_ms, sensors._st, sensors._sched,
+                sensors._noise, sensors._out)
+            if i >= 0:                        # every tick done, none near: as below, in short
+                self._in_contact = False
+                model.k = k + n
+                self._after_ticks(k_first, rows, sensors.samples_after(
+                    k_first, self.dt_ms, rows, i, m, short))
+                return
+            n, done_all = self._ticks_done(k, n, done, near, failed, rows, 0, k_first)
         while n:
             k = model.k
             done, near, failed = rk4_ticks_nb(buf, Wv, k, n, faces, posts,
                                               rows[done_all:] if done_all else rows)
-            n -= done
-            m = done - 1 if near else done    # the states the RK4 steps left finite, where
-            if m:                             # hull_contact would find nothing
-                self._in_contact = False
-                model.k = k + m
-            if near:
-                model.k += 1
-                self._resolve_contact()
-                rows[done_all + done - 1] = model.x[0:12]    # its state after the contact
-            done_all += done
-            if failed:
-                if done_all:
-                    self._after_ticks(k_first, rows[:done_all])
-                raise model.left_range()
+            n, done_all = self._ticks_done(k, n, done, near, failed, rows, done_all, k_first)
         if done_all:                          # the sensors and sonar after the ticks, in order
             self._after_ticks(k_first, rows if done_all == rows.shape[0] else rows[:done_all])
+
+    def _ticks_done(self, k: int, n: int, done: int, near: bool, failed: bool, rows: np.ndarray,
+                    done_all: int, k_first: int) -> tuple[int, int]:
+        """After :func:`sim.dynamics.rk4_ticks_nb` from tick ``k`` did ``done`` of ``n``
+        ticks into ``rows[done_all:]``: the tick counter moved on, a tick near an obstacle's
+        contact resolved (its state after the projection written into its row), a failed
+        step raised (the ticks before it sampled). Returns the ticks left and done."""
+        model = self._model
+        n -= done
+        m = done - 1 if near else done    # the states the RK4 steps left finite, where
+        if m:                             # hull_contact would find nothing
+            self._in_contact = False
+            model.k = k + m
+        if near:
+            model.k += 1
+            self._resolve_contact()
+            rows[done_all + done - 1] = model.x[0:12]    # its state after the contact
+        done_all += done
+        if failed:
+            if done_all:
+                self._after_ticks(k_first, rows[:done_all])
+            raise model.left_range()
+        return n, done_all
 
     def _obstacle_rows(self) -> tuple[np.ndarray, np.ndarray]:
         """The faces and posts :func:`sim.dynamics.near_obstacle_nb` tests, for the world and
@@ -559,14 +614,15 @@ class Simulator:
             if c is None:
                 break
 
-    def _after_ticks(self, k: int, rows: np.ndarray) -> None:
+    def _after_ticks(self, k: int, rows: np.ndarray, samples: list | None = None) -> None:
         """Sample the sensors and the sonar after each of the physics ticks ``k``, ``k + 1``,
         ..., whose states' first 12 items are ``rows`` ((n, 12) float64, C-ordered), in tick
         order: the sensors' samples of all of them in one call
-        (:meth:`sim.sensors.SensorSuite.sample_ticks`), a tick's sonar frames after its
-        sensors' samples."""
+        (:meth:`sim.sensors.SensorSuite.sample_ticks`; ``samples``: already made, by the
+        compiled step), a tick's sonar frames after its sensors' samples."""
         dt_ms, sensors, sonar, out = self.dt_ms, self.sensors, self.sonar, self._out
-        samples = sensors.sample_ticks(k, dt_ms, rows, self.world) if sensors is not None else []
+        if samples is None:
+            samples = sensors.sample_ticks(k, dt_ms, rows, self.world) if sensors is not None else []
         n = rows.shape[0]
         t_last = (k + n - 1) * dt_ms
         pending = self._pending

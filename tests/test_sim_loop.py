@@ -243,6 +243,50 @@ def test_ticks_stepped_twelve_a_call_are_the_ticks_stepped_one_a_call_through_co
     assert [repr(s) for s in s12] == [repr(s) for s in s1]   # (a detection compares by identity)
 
 
+def test_a_lockstep_step_in_one_compiled_call_is_the_physics_and_sensors_called_apart(monkeypatch):
+    """The lockstep's step (two physics ticks and the sensors' samples in one compiled call,
+    sim.simulator.step_ticks_nb) gives the states, samples (across the sensors' noise blocks)
+    and fix-level detections of the two kernels called one after the other, bit for bit, in
+    paper-waves' sea and current, the vehicle driven onto its wall (the contact ticks take
+    the two calls); also what catches a stale cache of the compiled step (it compiles in
+    sim/dynamics.py's and sim/sensors.py's kernels, and numba's cache notices a change of
+    its own file only)."""
+    import sim.simulator as simulator_mod
+    calls = [0, 0]          # the compiled step's calls, and those that sampled the sensors
+    fused = simulator_mod.step_ticks_nb
+
+    def counted(*a):
+        r = fused(*a)
+        calls[0] += 1
+        calls[1] += r[3] >= 0
+        return r
+    monkeypatch.setattr(simulator_mod, "step_ticks_nb", counted)
+
+    def run(one_call: bool):
+        sim, link, _ = build(parse_scenario(PAPER_WAVES, "t", "t.toml"), 5, "fix")
+        sim.arm()
+        states, samples = [], []
+        for i in range(1500):
+            if not one_call:
+                sim._rows = np.empty((3, 12))   # a step of 2 in rows of 3: the two calls
+            sim.set_tau(np.array([30.0 + 10.0 * math.sin(0.05 * i), 0.0, 3.0, -2.0 * sim.eta[5]]))
+            sim.step(2)
+            states.append(sim._model.x.copy())
+            samples += sim.drain()
+        return sim, np.array(states), samples
+
+    one, x1, s1 = run(True)
+    assert calls[0] == 1500 and 300 < calls[1] < 1500     # some steps near the wall: two calls
+    calls[0] = 0
+    two, x2, s2 = run(False)
+    assert calls[0] == 0
+    assert one.contact_ticks == two.contact_ticks > 500
+    assert np.array_equal(x1, x2)
+    assert sum(type(s).__name__ == "GyroSample" for s in s1) > 600          # > two noise blocks
+    assert any(type(s).__name__ == "SonarDetection" for s in s1)
+    assert [repr(s) for s in s1] == [repr(s) for s in s2]
+
+
 def test_a_step_that_would_leave_the_valid_range_keeps_the_ticks_before_it_and_their_samples():
     """A pitch moment driving theta to the J2 singularity: a step of 50 ticks stops at the tick
     that would leave the valid range (FloatingPointError, nothing of that tick applied), with
