@@ -289,6 +289,8 @@ class Simulator:
         self._current0 = world.current.velocity_ned()
         self._obstacles = _obstacles(world, self.hull_radius_m, self.hull_half_axis_m)
         self._rows = np.empty((2, 12))      # the states of one step call's ticks
+        self._state_view = self._model.x[0:12]
+        self._state_view.flags.writeable = False
         self._after_ticks(self._model.k, self._model.x[0:12].reshape(1, 12))
 
     # ------------------------------------------------------------------ construction helpers
@@ -356,6 +358,13 @@ class Simulator:
     def state(self) -> np.ndarray:
         """Pose and body velocity in one copy (12,): :attr:`eta` then :attr:`nu`."""
         return self._model.x[0:12].copy()
+
+    @property
+    def state_view(self) -> np.ndarray:
+        """:attr:`state` read in place: a read-only view (12,) of the simulator's own state,
+        which changes as it steps (copy it to keep it; ``sonarservo run`` writes it into its
+        rows each tick without a copy between)."""
+        return self._state_view
 
     @property
     def nu_dot(self) -> np.ndarray:

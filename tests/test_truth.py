@@ -104,3 +104,71 @@ def test_the_closest_approach_past_a_finite_walls_end_is_found():
                               np.array([0.0]), {id(world.walls[0]): 0})
     assert closest == pytest.approx(0.9, abs=1e-12)
     assert closest == world.clearance(sonar_xy(eta[1]))
+
+
+def test_a_runs_truth_closest_approach_and_fix_errors_are_each_ticks_own(monkeypatch):
+    """150 s of the tank circuit at fix fidelity (7500 ticks: fifteen blocks of ROW_BLOCK
+    scored, the recent poses moved round the run's ring of states after each; a corner at
+    139 s, so the wall scored changes): every tick's x, psi, z and ydot in the series are true_wall_state's of the state
+    the simulator had after that tick, the closest approach the least clearance of them all,
+    and the worst fix errors those of every accepted fix against the pose of the tick nearest
+    its capture among the last 100 (the reference keeps its own copies, one tick at a time)."""
+    import collections
+
+    import sim.experiments.run as run_mod
+    from sim.scenario import load_scenario
+    built, ticks, fixes = [], [], []
+    build, lockstep = run_mod.build, run_mod.run_lockstep
+
+    def recording_build(*a, **k):
+        built.append(build(*a, **k))
+        return built[-1]
+
+    def recording_lockstep(engine, link, dur, on_tick):
+        seen = [engine.fixes_accepted]
+
+        def tick(eng):
+            on_tick(eng)
+            sim = built[0][0]
+            ticks.append((eng.t, sim.eta, sim.nu))
+            if eng.fixes_accepted != seen[0]:
+                seen[0] = eng.fixes_accepted
+                fixes.append((eng.last_fix, len(ticks)))
+        return lockstep(engine, link, dur, tick)
+    looked_up = []       # the poses the run's fix checks scored a fix at (one-row calls)
+
+    def recording_wall_states(X, faces, r_s):
+        if X.shape[0] == 1:
+            looked_up.append(X[0, :6].tolist())
+        return wall_states(X, faces, r_s)
+    monkeypatch.setattr(run_mod, "build", recording_build)
+    monkeypatch.setattr(run_mod, "run_lockstep", recording_lockstep)
+    monkeypatch.setattr(run_mod, "wall_states", recording_wall_states)
+    out = run_mod.run_scenario(load_scenario("tank-circuit"), 1, 150.0, fidelity="fix")
+    s, series = out["summary"], out["series"]
+    world = built[0][0].world
+    assert len(ticks) == series.shape[0] == 7500 and s["corners_turned"] == 1
+    least = math.inf
+    for i, (t, eta, nu) in enumerate(ticks):
+        x, psi, z, yd = true_wall_state(eta, nu, followed_wall(world, eta))
+        assert series[i, [1, 4, 7, 10]].tolist() == [x, math.degrees(psi), z, yd], i
+        least = min(least, world.clearance(sonar_xy(eta)))
+    assert s["closest_wall_m"] == least
+    worst, poses = [0.0, 0.0], []
+    for fix, upto in fixes:
+        recent = collections.deque(ticks[:upto], maxlen=100)
+        ts = np.array([p[0] for p in recent])
+        eta = recent[int(np.argmin(np.abs(ts - fix.t)))][1]
+        poses.append(eta.tolist())
+        best = None
+        for w in world.walls:
+            tx, tpsi, _, _ = true_wall_state(eta, np.zeros(6), w)
+            if tx > 0.0:
+                e = (abs(fix.x - tx), abs(math.degrees(wrap(fix.psi - tpsi))))
+                if best is None or e[0] / 0.1 + e[1] / 3.0 < best[0] / 0.1 + best[1] / 3.0:
+                    best = e
+        if best is not None:
+            worst = [max(worst[0], best[0]), max(worst[1], best[1])]
+    assert len(fixes) > 250 and worst[0] > 0.0
+    assert looked_up == poses        # each fix at the pose of the tick nearest its capture
+    assert [s["fix_error_max_m"], s["fix_error_max_deg"]] == worst

@@ -49,7 +49,6 @@ import json
 import math
 import sys
 import time
-from collections import deque
 from pathlib import Path
 from typing import Any
 
@@ -74,6 +73,8 @@ SEGMENT_FIELDS = ("ex_max_m", "epsi_max_deg", "ez_max_m", "eydot_max_mps", "ex_r
 #: ticks whose rows are moved into the run's series, and scored on the truth, at once
 #: (:func:`score_states`)
 ROW_BLOCK = 500
+#: the recent ticks whose true states the fix checks look a capture time up in (2 s at 50 Hz)
+POSES = 100
 
 #: Longest run ``--duration`` accepts: one simulated day (the series are kept in memory).
 MAX_DURATION_S = 86_400.0
@@ -232,14 +233,22 @@ def _run(scenario: Any, seed: int | None, duration: float | None, record: str | 
     n = int(round(dur * cfg.control_rate_hz))
     rows = np.empty((n, len(CSV_COLUMNS) - 1))
     # each tick's engine values (ENGINE_COLUMNS, est.psi in rad, one after another in
-    # ``block``) and its simulator state (eta, nu: Simulator.state) are moved into ``rows`` and
+    # ``block``) and its simulator state (eta, nu: the ring below) are moved into ``rows`` and
     # scored on the truth a block of ticks at a time (flush_rows: one compiled call a block,
     # not one a tick)
     block: list[float] = []
     n_engine = len(ENGINE_COLUMNS)
-    states: list[np.ndarray] = []
+    # each tick's state (eta, nu) and time, written in place into a ring of the block's ticks
+    # and the POSES before them: ring[b:j] the block's states (scored by flush_rows), ring[j -
+    # POSES:j] the recent poses (pose_at); once the block is scored (or, past the series'
+    # rows, the ring is full) the last POSES rows are moved to the front (keep_poses)
+    ring = np.empty((ROW_BLOCK + POSES, 12))
+    ring_t = np.empty(ROW_BLOCK + POSES)
+    cur = [0, 0]                # [b, j]: the block's first row, the next row to write
+    x_live = simulator.state_view   # the simulator's state, read in place (no copy a tick)
     faces = np.array([wall_face(w) for w in walls]).reshape(-1, 4)
     normals = np.array([math.radians(w.normal_deg) for w in walls])
+    normals_f = normals.tolist()
     wall_index = {id(w): i for i, w in enumerate(walls)}
     modes: list[str] = []
     sat_ticks = 0
@@ -248,20 +257,20 @@ def _run(scenario: Any, seed: int | None, duration: float | None, record: str | 
     closest = [math.inf]
     fix_err = [0.0, 0.0]        # m, deg: worst applied fix against the truth at its capture
     fixes_seen = engine.fixes_accepted
-    # recent (t, (eta, nu)): the truth at capture
-    poses: deque[tuple[float, np.ndarray]] = deque(maxlen=100)
     frames_seen = engine.frame_id
     seconds = {"lines": 0, "false": 0, "examples": []}  # second lines reported, judged on the truth
 
     def pose_at(t_capture: float) -> np.ndarray:
-        """The true pose eta (6,) of the tick nearest ``t_capture`` s."""
-        ts = np.array([p[0] for p in poses])
-        return poses[int(np.argmin(np.abs(ts - t_capture)))][1][0:6]
+        """The true pose eta (6,) of the tick nearest ``t_capture`` s among the last
+        :data:`POSES` (the first of equally near)."""
+        j = cur[1]
+        lo = max(0, j - POSES)
+        return ring[lo + int(np.argmin(np.abs(ring_t[lo:j] - t_capture))), 0:6].copy()
 
     def check_second_lines(eng: Any) -> None:
         """Count the frame's further lines and those that are no wall of the world."""
         fix = eng.last_fix
-        if fix is None or not fix.others or not poses:
+        if fix is None or not fix.others or not cur[1]:
             return
         seconds["lines"] += len(fix.others)
         bad = false_second_lines(fix, pose_at(fix.t), world)
@@ -275,12 +284,16 @@ def _run(scenario: Any, seed: int | None, duration: float | None, record: str | 
 
     def check_fix(eng: Any) -> None:
         fix = eng.last_fix
-        if fix is None or not poses:
+        if fix is None or not cur[1]:
             return
         eta = pose_at(fix.t)
         best = None
-        for w in walls:
-            tx, tpsi, _, _ = true_wall_state(eta, np.zeros(6), w)
+        # each wall's true distance from the pose (true_wall_state's, every wall in one call)
+        dist = wall_states(np.concatenate([eta, np.zeros(3)]).reshape(1, 9), faces,
+                           LEVER_ARM)[0][0].tolist()
+        psi = float(eta[5])
+        for i in range(len(walls)):
+            tx, tpsi = dist[i], wrap(psi - normals_f[i])
             if tx <= 0.0:
                 continue
             e = (abs(fix.x - tx), abs(math.degrees(wrap(fix.psi - tpsi))))
@@ -296,17 +309,27 @@ def _run(scenario: Any, seed: int | None, duration: float | None, record: str | 
 
     def flush_rows(end: int) -> None:
         """The rows of the ticks since the last flush into ``rows``, ending before row ``end``:
-        their engine values, and their truth scored from their states (:func:`score_states`)."""
-        m = len(states)
+        their engine values, and their truth scored from their states (:func:`score_states`,
+        the ring's rows ``b:j``)."""
+        b, j = cur
+        m = j - b
         if m:
             a = end - m
             rows[a:end, ENGINE_COLUMNS] = np.fromiter(block, float, m * n_engine).reshape(m, n_engine)
             rows[a:end, 5] = np.degrees(rows[a:end, 5])     # psi_est_deg (math.degrees's bits)
             rows[a:end, TRUTH_COLUMNS], closest[0] = score_states(
-                np.concatenate(states).reshape(m, 12), world, faces, normals, wall_index,
-                closest[0])
+                ring[b:j], world, faces, normals, wall_index, closest[0])
             block.clear()
-            states.clear()
+            cur[0] = j
+
+    def keep_poses() -> None:
+        """The ring's last :data:`POSES` rows (the recent poses) moved to its front, after its
+        block was scored: the next block is written after them."""
+        j = cur[1]
+        if j > POSES:
+            ring[0:POSES] = ring[j - POSES:j]
+            ring_t[0:POSES] = ring_t[j - POSES:j]
+            cur[0] = cur[1] = POSES
 
     # the setpoint read last and its values (a frozen Setpoint: read once)
     sp_seen: Any = None
@@ -325,8 +348,14 @@ def _run(scenario: Any, seed: int | None, duration: float | None, record: str | 
             a = eng.command({"op": "set", "values": dict(item.values)})
             if not a.get("ok"):
                 raise RuntimeError(f"schedule at {item.t_s} s rejected: {a.get('error')}")
-        x_now = simulator.state          # a copy of the state (eta, nu): kept as it is
-        poses.append((t, x_now))
+        b, j = cur
+        if j == ROW_BLOCK + POSES:       # (past the series' rows: nothing left to score)
+            keep_poses()
+            b = j = POSES
+        x_now = ring[j]                  # this tick's row of the ring: the state (eta, nu)
+        x_now[:] = x_live
+        ring_t[j] = t
+        cur[1] = j = j + 1
         if eng.fixes_accepted != fixes_seen:
             fixes_seen = eng.fixes_accepted
             check_fix(eng)
@@ -338,8 +367,7 @@ def _run(scenario: Any, seed: int | None, duration: float | None, record: str | 
             mode_seen = mode
             mode_changes.append([round(t, 6), mode, eng.mode_reason])
         tau = eng.tau.tolist()
-        if k < n:
-            states.append(x_now)         # scored with the block (flush_rows)
+        if k < n:                        # (x_now: scored with the block, flush_rows)
             est = eng.estimate
             sp = eng.follower.setpoint
             if sp is not sp_seen:
@@ -351,8 +379,9 @@ def _run(scenario: Any, seed: int | None, duration: float | None, record: str | 
             put((t, est.x, x_d, est.psi, psi_d_deg, est.z, z_d, est.ydot, ydot_d,
                  ydot_d if yd_force is None else yd_force))
             put(tau)
-            if len(states) == block_ticks:
+            if j - b == block_ticks:
                 flush_rows(k + 1)
+                keep_poses()
             modes.append(mode)
             if ident_ticks is not None:
                 st = eng.ident_status()
@@ -360,6 +389,11 @@ def _run(scenario: Any, seed: int | None, duration: float | None, record: str | 
                                     eng.errors.get("e_z") is not None, *tau, *x_now[[6, 7, 8, 11]],
                                     *x_now[[2, 3, 4]], *x_now[[0, 1, 2, 5]], sp.z_d))
         else:   # a tick past the series' rows: its clearance still counts
+            if b < j - 1:                # (the block's rows scored first; this tick is none of them)
+                cur[1] = j - 1
+                flush_rows(n)
+                cur[1] = j
+            cur[0] = j
             eta_now = x_now[0:6]
             _, _, _, _, p = true_wall_state_and_sonar(eta_now, x_now[6:12], wall_of(eta_now))
             closest[0] = min(closest[0], world.clearance(p))
