@@ -11,9 +11,11 @@ beyond the call is calibrated on a no-op and taken off the caller):
 
 * dynamics: the RK4 ticks (``sim.dynamics.rk4_ticks_nb``, numba: the physics ticks of one
   ``Simulator.step`` and the hull's reach test; an older tree: ``VehicleModel.step``) and
-  the hull contact check;
+  the hull contact check; where the step is one compiled call with the sensors' kernel
+  (``sim.simulator.step_ticks_nb``) that call, the sensors' kernel in it;
 * sensors: ``SensorSuite.sample_ticks`` (DVL, gyro, attitude, depth: a step's ticks in one
-  call; an older tree: ``sample_ms`` or ``sample`` a physics tick);
+  call; an older tree: ``sample_ms`` or ``sample`` a physics tick), and after the compiled
+  step ``SensorSuite.samples_after`` (the sample objects);
 * images: ``SonarRenderer.render`` (speckle, geometry, quantisation) and the frame's truth;
   at ``--fidelity fix`` the fix-level sonar's ``FixLevelSonar.render`` in its place (its beam
   geometry and draws, printed as "fix sonar");
@@ -117,14 +119,19 @@ def one(sc, seed: int, duration: float, overhead: float, fidelity: str = "image"
         saved.append((obj, name, getattr(obj, name)))
         setattr(obj, name, clk.wrap(part, getattr(obj, name)))
 
+    if hasattr(sim_mod, "step_ticks_nb"):   # a step's ticks and its sensors' kernel in one call
+        patch(sim_mod, "step_ticks_nb", "dynamics")
     if hasattr(sim_mod, "rk4_ticks_nb"):   # the ticks of one step in one compiled call
         patch(sim_mod, "rk4_ticks_nb", "dynamics")
     else:
         patch(dynamics.VehicleModel, "step", "dynamics")
     patch(sim_mod, "hull_contact", "dynamics")
-    # the simulator's call (sample_ticks, once a step; an older tree: sample_ms or sample)
+    # the simulator's call (sample_ticks, once a step; an older tree: sample_ms or sample),
+    # and after the compiled step's own sensors' kernel the sample objects (samples_after)
     patch(SensorSuite, next(f for f in ("sample_ticks", "sample_ms", "sample")
                             if hasattr(SensorSuite, f)), "sensors")
+    if hasattr(SensorSuite, "samples_after"):
+        patch(SensorSuite, "samples_after", "sensors")
     patch(SonarRenderer, "render", "images")
     if FixLevelSonar is not None:
         patch(FixLevelSonar, "render", "images")
