@@ -244,3 +244,37 @@ def test_a_wall_end_in_view_is_seen_past_as_often_as_on_the_image_path(x, off, p
     hi_i = np.array([f.extent[1] for f in got["image"]])
     hi_f = np.array([f.extent[1] for f in got["fix"]])
     assert abs(np.median(hi_i) - off) < 0.15 and abs(np.median(hi_f) - np.median(hi_i)) < 0.05
+
+
+def test_a_cells_quantile_draws_and_nearest_cell_are_numpys_interp_and_argmin_to_the_bit():
+    """The fix-level sonar draws each figure kept as quantiles on plain floats (the cell's
+    quantiles bisected) and finds the nearest grid cell by bisection: on every cell of the
+    shipped model, at random levels, at each quantile's own level, at the ends, beyond them
+    and at NaN, the draws are np.interp's to the bit (NaN for NaN), and the nearest grid
+    point of random and tied distances (midway between two points: the first), beyond the
+    grid and infinite or NaN ones is np.argmin's; a model whose levels do not rise still
+    draws through np.interp itself."""
+    from sim.sonar.fixlevel import _interp, _nearest, default_model
+    m = default_model()
+    levels = m.quantiles.tolist()
+    rng = np.random.default_rng(4)
+    extra = [0.0, 1.0, -0.25, 1.5, float(np.nextafter(1.0, 0.0)), 5e-324, math.nan]
+    for name in ("x_q", "psi_q", "lo_q", "hi_q"):
+        cells = m.cells[name]
+        for c in np.ndindex(cells.shape[:3]):
+            q = cells[c]
+            for u in rng.random(20).tolist() + levels + extra:
+                want = float(np.interp(u, m.quantiles, q))
+                got = _interp(u, levels, q.tolist())
+                assert got == want or (math.isnan(got) and math.isnan(want)), (name, c, u)
+                assert m.draw(name, c, u) == got or math.isnan(got)
+                assert type(m.draw(name, c, np.float64(u))) is float    # (a numpy draw's u)
+    for axis in (m.x_m, m.psi_deg):
+        vs = np.concatenate([rng.uniform(axis[0] - 3.0, axis[-1] + 3.0, 4000), axis,
+                             (axis[1:] + axis[:-1]) / 2.0, [math.inf, -math.inf, math.nan]])
+        for v in vs.tolist():
+            assert _nearest(axis.tolist(), v, True) == int(np.argmin(np.abs(axis - v))), v
+    falling = FixModel(m.x_m, m.psi_deg, m.pitch_deg, m.cells, m.outliers, m.end, m.second,
+                       m.meta, m.quantiles[::-1].copy())
+    c = (3, 4, 1)
+    assert falling.draw("x_q", c, 0.3) == float(np.interp(0.3, falling.quantiles, m.cells["x_q"][c]))

@@ -123,8 +123,9 @@ class FixModel:
         """The grid cell (i, j, k) nearest a pose: distance m, yaw rad, pitch rad (the first
         of two equally near, as ``argmin``; the pitch's band as ``searchsorted``)."""
         xs, psis, pitches, _ = self._axes()
-        i = _nearest(xs, x)
-        j = _nearest(psis, math.degrees(psi))
+        rising = self.__dict__["_rising"]
+        i = _nearest(xs, x, rising[0])
+        j = _nearest(psis, math.degrees(psi), rising[1])
         a = abs(math.degrees(pitch))
         band = bisect.bisect_left(pitches, a) if a == a else len(pitches)   # NaN: past the end
         return i, j, min(band, len(pitches) - 1)
@@ -136,7 +137,19 @@ class FixModel:
             axes = (self.x_m.tolist(), self.psi_deg.tolist(), self.pitch_deg.tolist(),
                     self.quantiles.tolist())
             object.__setattr__(self, "_axes_f", axes)
+            object.__setattr__(self, "_rising", tuple(_rising(a) for a in axes))
         return axes
+
+    def _quantiles_of(self, name: str, c: tuple[int, int, int]) -> list[float]:
+        """A cell's quantiles of the figure ``name`` as floats (each made once)."""
+        rows = self.__dict__.get("_q_rows")
+        if rows is None:
+            rows = {}
+            object.__setattr__(self, "_q_rows", rows)
+        q = rows.get((name, c))
+        if q is None:
+            q = rows[(name, c)] = self.cells[name][c].tolist()
+        return q
 
     def end_grid(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, list] | None:
         """The wall-end chances' grid (``end["wall_end"]["grid"]``): its axes x_m, psi_deg,
@@ -173,11 +186,14 @@ class FixModel:
         continuous, linear between the quantiles; ``inl_q``, ``extra_q``: counts, the
         quantile at or above ``u``, so that their atoms stay atoms) of a cell at the uniform
         ``u``."""
-        q = self.cells[name][c]
+        q = self._quantiles_of(name, c)
+        levels = self._axes()[3]
         if name in _COUNTS:
-            at = bisect.bisect_left(self._axes()[3], u) if u == u else q.size
-            return float(q[min(q.size - 1, at)])      # searchsorted's index (NaN: the last)
-        return float(np.interp(u, self.quantiles, q))
+            at = bisect.bisect_left(levels, u) if u == u else len(q)
+            return q[min(len(q) - 1, at)]             # searchsorted's index (NaN: the last)
+        if self.__dict__["_rising"][3] and len(q) >= 2:
+            return _interp(u, levels, q)
+        return float(np.interp(u, self.quantiles, np.asarray(q)))
 
 
 #: the figures of every grid cell (tools.fix_model, :func:`tools.fix_model.pose_statistics`)
@@ -193,15 +209,56 @@ _MODEL: FixModel | None = None
 _COUNTS = ("inl_q", "extra_q")
 
 
-def _nearest(axis: list[float], v: float) -> int:
+def _rising(axis: list[float]) -> bool:
+    """Whether ``axis`` is finite and strictly increasing (a grid's axes and the quantiles'
+    levels are: then :func:`_nearest` and :func:`_interp` bisect it)."""
+    return all(map(math.isfinite, axis)) and all(a < b for a, b in zip(axis, axis[1:]))
+
+
+def _nearest(axis: list[float], v: float, rising: bool = False) -> int:
     """The index of the item of ``axis`` nearest ``v``, the first of equals (``argmin`` of
-    ``|axis - v|``; NaN: 0, as argmin's)."""
+    ``|axis - v|``; NaN: 0, as argmin's). ``rising``: ``axis`` is strictly increasing
+    (:func:`_rising`), so the nearest is one of the two either side of ``v``'s place."""
+    if rising:
+        if not math.isfinite(v):            # every distance infinite or NaN: the first
+            return 0
+        i = bisect.bisect_left(axis, v)
+        if i == 0:
+            return 0
+        if i == len(axis):
+            return i - 1
+        return i - 1 if abs(axis[i - 1] - v) <= abs(axis[i] - v) else i
     best, d_best = 0, abs(axis[0] - v)
     for i, a in enumerate(axis):
         d = abs(a - v)
         if d < d_best:
             best, d_best = i, d
     return best
+
+
+def _interp(x: float, xp: list[float], fp: list[float]) -> float:
+    """``np.interp(x, xp, fp)`` of one float ``x`` on a strictly increasing ``xp`` (two or
+    more points), to the bit: numpy's own steps on plain floats (the interval ``xp[j] <= x <
+    xp[j + 1]``, ``fp`` at or beyond the ends and at a point itself, else ``slope * (x -
+    xp[j]) + fp[j]``, taken from the right end when that is NaN; NaN for NaN), a float as
+    np.interp's ``float()`` (``x`` may be a numpy float)."""
+    x = float(x)
+    if x != x:
+        return x
+    j = bisect.bisect_right(xp, x) - 1
+    if j < 0:
+        return fp[0]
+    if j >= len(xp) - 1:
+        return fp[-1]
+    if xp[j] == x:
+        return fp[j]
+    slope = (fp[j + 1] - fp[j]) / (xp[j + 1] - xp[j])
+    r = slope * (x - xp[j]) + fp[j]
+    if r != r:
+        r = slope * (x - xp[j + 1]) + fp[j + 1]
+        if r != r and fp[j] == fp[j + 1]:
+            r = fp[j]
+    return r
 
 
 def _phi(z: float) -> float:
