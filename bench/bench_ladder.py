@@ -7,12 +7,14 @@ Runs the loop of ``sonarservo run paper-calm --seed 3 --fidelity fix`` with one 
 no longer changing), and reports its CPU microseconds a tick, the median of ``--repeats``
 runs of each variant, alternated so that the load hits all alike:
 
-* the ladder as it is;
-* the surge monitor's update cut (``SurgeResponseMonitor.update`` returning at once: what is
-  left is the engine's call, ``Engine._watch_surge``), and the monitor's look a no-op;
+* the ladder as it is (a quiet tick checks the last walk's calm instead of walking:
+  ``core.engine.machine.Calm``), and walked every tick (``Engine.calm_ticks`` False);
+* the surge monitor's update cut (its compiled step, ``surge_step_sonar``, and
+  ``SurgeResponseMonitor.update`` returning at once: what is left is the engine's call,
+  ``Engine._watch_surge``), and the monitor's look a no-op;
 * every guard and action a no-op (what each returns in SERVOING here is None: the walk alone,
-  with the ``Situation`` and the 4 Hz link health check), then without the health check, then
-  without the ``Situation`` too (a bare object in its place).
+  walked every tick, with the ``Situation`` and the 4 Hz link health check), then without the
+  health check, then without the ``Situation`` too (a bare object in its place).
 
 A variant's run is timing only: from 10 s on nothing it takes out changes the mode of this
 calm run. The figures are the floor of the table walk and the share of each part (the
@@ -30,6 +32,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+import core.engine.evasion as evasion_mod  # noqa: E402
 import core.engine.ladder as ladder_mod  # noqa: E402
 from core.actuator_monitor import SurgeResponseMonitor  # noqa: E402
 from core.engine import Engine  # noqa: E402
@@ -43,7 +46,7 @@ FROM_S = 10.0   # the ladder timed from here on (SERVOING)
 class _Bare:
     """A Situation's stand-in for the no-op guards (they read nothing)."""
 
-    __slots__ = ()
+    __slots__ = ("looked",)
 
     def __init__(self, *args) -> None:
         pass
@@ -53,25 +56,30 @@ def _noop(e, s) -> None:
     return None
 
 
-VARIANTS = ("the ladder", "monitor's update cut", "monitor's look a no-op",
-            "guards and actions no-ops", "  and no health check", "  and no Situation")
+VARIANTS = ("the ladder", "walked every tick (no calm)", "monitor's update cut",
+            "monitor's look a no-op", "guards and actions no-ops", "  and no health check",
+            "  and no Situation")
 
 
 def measure(duration: float, repeats: int) -> dict[str, list[float]]:
+    step = evasion_mod.surge_step_sonar
     update_mode, update, situation = (Engine._update_mode, SurgeResponseMonitor.update,
                                       ladder_mod.Situation)
     acc = [0.0, 0]
-    now = {"noop": (), "health": True, "bare": False}
+    now = {"noop": (), "health": True, "bare": False, "walk": False}
 
     def timed(self, t, est):
         if t < FROM_S:
             ladder_mod.Situation = situation
             return update_mode(self, t, est)
         ladder_mod.Situation = _Bare if now["bare"] else situation
+        if now["walk"] and "calm_ticks" not in self.__dict__:
+            self.calm_ticks, self._calm = False, None   # (every tick walks)
         if now["noop"] and "guards" not in self.__dict__:
             self.guards = {k: (_noop if k in now["noop"] else f) for k, f in GUARDS.items()}
             self.actions = {k: (_noop if k in now["noop"] else f) for k, f in ACTIONS.items()}
             self.__dict__.pop("_walk_of", None)   # (the walks built from the real ones)
+            self._calm = None
         if not now["health"]:
             self._health_t = t
         t0 = time.thread_time()
@@ -92,12 +100,18 @@ def measure(duration: float, repeats: int) -> dict[str, list[float]]:
                 now["health"] = v not in ("  and no health check", "  and no Situation")
                 SurgeResponseMonitor.update = ((lambda self, t, X, nu, c: None)
                                                if v == "monitor's update cut" else update)
+                evasion_mod.surge_step_sonar = ((lambda *a: 0) if v == "monitor's update cut"
+                                                else step)
                 now["bare"] = v == "  and no Situation"
+                # (the walk's own floor: every tick walks, as the calm would skip it)
+                now["walk"] = v not in ("the ladder", "monitor's update cut",
+                                        "monitor's look a no-op")
                 acc[:] = [0.0, 0]
                 run_scenario(sc, 3, duration + FROM_S, keep_series=False, fidelity="fix")
                 res[v].append(acc[0] / acc[1] * 1e6)
     finally:
         Engine._update_mode, SurgeResponseMonitor.update = update_mode, update
+        evasion_mod.surge_step_sonar = step
         ladder_mod.Situation = situation
     return res
 

@@ -41,6 +41,7 @@ import numpy as np
 from numba import njit
 
 from core.blas import gemv
+from core.fusion import distance_rate
 from core.validate import bounded
 
 
@@ -303,6 +304,41 @@ def surge_step(ring: np.ndarray, st: np.ndarray, k: np.ndarray, t: float, X: flo
     return 0
 
 
+@njit(cache=True)
+def surge_step_sonar(ring: np.ndarray, st: np.ndarray, k: np.ndarray, t: float, X: float,
+                     u: float, v: float, w: float, r: float, phi: float, theta: float,
+                     psi: float, lever_x: float) -> int:
+    """:func:`surge_step` fed as the engine feeds it on a fresh DVL velocity
+    (``core.engine.evasion``), compiled (numba): the body velocity ``(u, v, w, 0, 0, r)`` and
+    the closing speed of the sonar point, ``-dx/dt`` of eq. 2 for its velocity ``(u, v +
+    lever_x r, w)`` (:func:`core.fusion.distance_rate`, compiled), NaN when ``psi`` is not
+    finite. One call a tick instead of two and the Python between them; the same operations
+    in the same order (the same bits).
+
+    Parameters
+    ----------
+    ring, st, k
+        The monitor's window, state vector and constants (:func:`surge_step`).
+    t, X : float
+        The tick's time (s) and the surge thrust sent (N).
+    u, v, w, r : float
+        The estimate's body velocity (m/s, rad/s), finite.
+    phi, theta, psi : float
+        Roll, pitch and wall-relative yaw, rad (psi may be NaN: no closing speed).
+    lever_x : float
+        The sonar's lever arm along x, m.
+
+    Returns
+    -------
+    int
+        :func:`surge_step`'s code.
+    """
+    closing = np.nan
+    if np.isfinite(psi):
+        closing = -distance_rate(psi, phi, theta, (u, v + lever_x * r, w))
+    return surge_step(ring, st, k, t, X, u, v, w, 0.0, 0.0, r, closing)
+
+
 class _Slot:
     """A monitor attribute kept in its state vector ``_st`` (:data:`STATE_SLOTS`): a float,
     a time or None (NaN), an int, or a flag, read and set as the Python value."""
@@ -416,11 +452,15 @@ class SurgeResponseMonitor:
         self._bad_dir = 0
 
     def warm(self) -> None:
-        """Load the compiled window (:func:`surge_window`) from numba's cache: one tick of a
-        throwaway monitor of this model (this one's window untouched). A real-time loop calls
+        """Load the compiled window (:func:`surge_window`) and the engine's step
+        (:func:`surge_step_sonar`) from numba's cache: two ticks of a throwaway monitor of
+        this model (this one's window untouched). A real-time loop calls
         it before its first tick (:func:`core.clock.warm_engine`), so that the first tick
         with a fresh DVL velocity does not load it mid-trial."""
-        SurgeResponseMonitor(self.model, self.config).update(0.0, 0.0, (0.0,) * 6, 0.0)
+        spare = SurgeResponseMonitor(self.model, self.config)
+        spare.update(0.0, 0.0, (0.0,) * 6, 0.0)
+        surge_step_sonar(spare._buf, spare._st, spare._k, 0.02, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+                         0.0, 0.0, 0.0)
 
     def update(self, t: float, X: float, nu, closing_mps: float) -> str | None:
         """Take one tick: the surge thrust ``X`` sent (N), the measured body velocity ``nu``

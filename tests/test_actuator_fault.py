@@ -280,3 +280,40 @@ def test_the_monitors_window_at_200_hz_outgrows_its_ring_and_keeps_the_figures_o
     assert mon.closing_mps == pytest.approx(sum(e[4] for e in entries) / n, rel=1e-12)
     f_bar = m11 * (entries[-1][1] - entries[0][1]) / span - sum(e[2] for e in entries) / n
     assert mon.residual_N == pytest.approx(f_bar, rel=1e-9, abs=1e-9)
+
+
+def test_the_engines_compiled_step_equals_the_closing_speed_and_update_to_the_bit():
+    """surge_step_sonar (the engine's one call a tick) against core.fusion.distance_rate and
+    SurgeResponseMonitor.update, 3000 random ticks at 50 Hz with a stuck-thruster stretch and
+    NaN headings: the same verdicts, and the same window and state vector bit for bit."""
+    from core.actuator_monitor import EVENTS, surge_step_sonar
+    from core.fusion import distance_rate
+    model = NominalModel.from_params()
+    ref, fast = SurgeResponseMonitor(model), SurgeResponseMonitor(model)
+    rng = np.random.default_rng(7)
+    lever, m11, u = 0.35, float(model.M[0, 0]), 0.0
+    events = []
+    for i in range(3000):
+        t = 0.02 * i
+        stuck = 1000 <= i < 1800   # astern sent, +10 N pushing ahead; else as the model says
+        X = -40.0 if stuck else float(rng.normal(-20.0, 5.0))
+        v, w, r = (float(x) for x in rng.normal(0.0, 0.01, 3))
+        nu = np.array([u, v, w, 0.0, 0.0, r])
+        u += 0.02 * surge_model_force(10.0 if stuck else X, nu, model.terms) / m11
+        u += float(rng.normal(0.0, 1e-4))
+        phi, theta = (float(x) for x in rng.normal(0.0, 0.02, 2))
+        psi = math.nan if rng.random() < 0.02 else float(rng.normal(0.0, 0.3))
+        closing = -distance_rate(psi, phi, theta, (u, v + lever * r, w)) if math.isfinite(psi) \
+            else math.nan
+        want = ref.update(t, X, (u, v, w, 0.0, 0.0, r), closing)
+        code = surge_step_sonar(fast._buf, fast._st, fast._k, t, X, u, v, w, r, phi, theta, psi,
+                                lever)
+        if code < 0:   # (the ring full: the monitor's own update grows it, as the engine does)
+            got = fast.update(t, X, (u, v, w, 0.0, 0.0, r), closing)
+        else:
+            got = EVENTS[code]
+        assert got == want, (i, got, want)
+        events.append(got)
+        assert ref._st.tobytes() == fast._st.tobytes(), i
+    assert ref.window() == fast.window()
+    assert "fault" in events and "recovered" in events, set(events)

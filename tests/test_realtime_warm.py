@@ -69,10 +69,10 @@ def test_a_warmed_core_loads_no_kernel_once_armed_in_a_current(scenario):
 
 def test_without_the_warm_up_the_laws_and_the_detector_load_mid_trial():
     """The probe sees what it is for: unwarmed, the first armed ticks and frames load the
-    compiled laws, the surge monitor's window and the detector's fits."""
+    compiled laws, the surge monitor's step and the detector's fits."""
     got = _probe("wall-end", warm=False, seconds=10.0)
     # (the follower's tick, core.control.control_tick, the fusion's and the journal's kernels
     # have one given signature each: they load when their module is imported)
     for kernel in ("core.control.dynamic_control",
-                   "core.actuator_monitor.surge_step", "core.detect.fits._ransac"):
+                   "core.actuator_monitor.surge_step_sonar", "core.detect.fits._ransac"):
         assert kernel in got["loaded_mid_trial"], got

@@ -44,6 +44,7 @@ def warm_laws() -> None:
     control.WallFollower(model).integrate((0.0, 0.0, 0.1), 0.02, (False, False, True))
     surge_model_force(1.0, nu, model.terms)
     SurgeResponseMonitor(model).update(0.0, 1.0, nu, 0.0)   # (its step, surge_step)
+    SurgeResponseMonitor(model).warm()                      # (the engine's, surge_step_sonar)
     gemv(M, nu), gemv(M.T, nu)
     from sim.truth import true_wall_state         # the runs' truth (sim.truth.wall_states)
     from sim.world import Wall

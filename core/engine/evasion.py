@@ -8,11 +8,13 @@ import math
 
 import numpy as np
 
+from core.actuator_monitor import EVENTS, surge_step_sonar
 from core.control import evasion_control, evasion_heading, saturate
 from core.fossen import wrap
 from core.fusion import Estimate, distance_rate
 from core.engine.config import DVL_FRESH_S, EVADE_SIDE_DEG, TOO_NEAR_HYSTERESIS_M
-from core.engine.machine import EvasionState, FailsafeState, Situation, action, guard
+from core.engine.machine import (TICK_LOOKS, Calm, EvasionState, FailsafeState, Situation,
+                                 action, guard, quiet)
 from core.engine.telemetry import _finite
 
 
@@ -28,8 +30,9 @@ class Evasion:
         (NaN when older than ``DVL_FRESH_S``: no balance without it) and the closing speed of
         the sonar point (eq. 2's distance rate, NaN without a heading)."""
         dvl_t = self._nav_t.get("dvl")
+        mon, X = self.surge_monitor, float(self.tau[0])
         if dvl_t is None or not t - dvl_t <= DVL_FRESH_S:
-            return self.surge_monitor.update(t, float(self.tau[0]), _NO_NU, math.nan)
+            return mon.update(t, X, _NO_NU, math.nan)
         u, v, w, r, phi, theta = est.u, est.v, est.w, est.r, est.phi, est.theta
         try:   # each _finite'd: the same six when all are finite numbers (the fusion's are)
             finite = math.isfinite(u + v + w + r + phi + theta)
@@ -38,11 +41,17 @@ class Evasion:
         if not finite:
             u, v, w, r = _finite(u), _finite(v), _finite(w), _finite(r)
             phi, theta = _finite(phi), _finite(theta)
+        lever_x = float(self.follower.lever_arm[0])
+        # the closing speed and the monitor's step in one compiled call (surge_step_sonar)
+        code = surge_step_sonar(mon._buf, mon._st, mon._k, t, X, u, v, w, r, phi, theta,
+                                est.psi, lever_x)
+        if code >= 0:
+            return EVENTS[code]
+        # (nothing done: the ring full; the monitor's own update grows it and steps)
         closing = math.nan
         if math.isfinite(est.psi):
-            closing = -distance_rate(est.psi, phi, theta,
-                                     (u, v + self.follower.lever_arm[0] * r, w))
-        return self.surge_monitor.update(t, float(self.tau[0]), (u, v, w, 0.0, 0.0, r), closing)
+            closing = -distance_rate(est.psi, phi, theta, (u, v + lever_x * r, w))
+        return mon.update(t, X, (u, v, w, 0.0, 0.0, r), closing)
 
     def _evade_control(self, est: Estimate) -> np.ndarray:
         """The evasion's thrust: depth held as in station keeping (eq. 7-8's heave row),
@@ -67,8 +76,16 @@ class Evasion:
 
 @action
 def watch_surge(e, s: Situation) -> None:
-    """The surge monitor judges every tick the ladder reaches the evasion stage."""
-    s.surge_event = e._watch_surge(s.t, s.est)
+    """The surge monitor judges every tick the ladder reaches the evasion stage (a calm tick
+    that ran it, ``TICK_LOOKS``, hands its news over in ``s.looked``)."""
+    looked = s.looked
+    s.surge_event = (looked["watch_surge"] if looked is not None and "watch_surge" in looked
+                     else e._watch_surge(s.t, s.est))
+
+
+#: :func:`watch_surge` in a calm tick: ``Engine._watch_surge(t, est)``, the monitor's verdict
+#: (None when it is unchanged)
+TICK_LOOKS["watch_surge"] = "_watch_surge"
 
 
 @guard
@@ -78,6 +95,12 @@ def surge_news(e, s: Situation) -> str | None:
     if s.surge_event is not None or e.mode_state.evasion is not None:
         return "surge monitor's news or an evasion under way"
     return None
+
+
+@quiet("surge_news")
+def surge_news_calm(e, s: Situation, calm: Calm) -> float | None:
+    """No evasion under way (the key): none while the monitor has no news (its tick look)."""
+    return math.inf if e.mode_state.evasion is None else None
 
 
 @guard

@@ -20,7 +20,8 @@ from core.fusion import Estimate
 from core.modes import DISARMED, MODE_TABLE, TOO_NEAR, ModeTable, Transition
 from core.engine.config import (CORNER_DONE_DEG, FOREIGN_ARM_ALERT_S, FOREIGN_ARM_REASON, HEALTH_CHECK_S,
                                 TOO_NEAR_HYSTERESIS_M)
-from core.engine.machine import ACTIONS, GUARDS, Situation, action, guard
+from core.engine.machine import (ACTIONS, GUARDS, QUIET, TICK_LOOKS, Calm, Situation, action,
+                                 credible, guard, quiet)
 
 
 class ModeLadder:
@@ -31,6 +32,11 @@ class ModeLadder:
     mode_table: ModeTable = MODE_TABLE
     guards = GUARDS
     actions = ACTIONS
+    #: a tick on which the calm holds checks it instead of walking (:meth:`_update_mode`);
+    #: False: every tick walks (the tests' reference)
+    calm_ticks = True
+    #: what a quiet tick checks (:class:`core.engine.machine.Calm`), None: the next tick walks
+    _calm: Calm | None = None
 
     @property
     def mode(self) -> str:
@@ -52,6 +58,7 @@ class ModeLadder:
         old = ms.mode
         if mode == old and reason == ms.reason:
             return
+        self._calm = None
         props = self.mode_table.props
         ms.mode, ms.reason = mode, reason
         if old != mode and props[old].on_exit:
@@ -126,12 +133,14 @@ class ModeLadder:
         holds or None)``, its rows judged in ``mode`` in blocks of consecutive rows that
         share a ``needs`` guard, ``(needs or None, ((row index, row, guard), ...))``."""
         walks = self.__dict__.setdefault("_walk_of", {})
+        plans = self.__dict__.setdefault("_calm_plan_of", {})
+        self._calm = None
         guards, actions = self.guards, self.actions
 
         def named(registry, name):   # (an unregistered name raises where it is reached)
             return registry.get(name) or (lambda e, s: registry[name](e, s))
 
-        walk = []
+        walk, plan = [], []
         for k, (_, stage, rows, modes) in enumerate(self.mode_table.ladder):
             if modes is not None and mode not in modes:
                 continue
@@ -147,19 +156,57 @@ class ModeLadder:
                          tuple((named(guards, need) if need else None, tuple(rs))
                                for need, rs in blocks),
                          named(guards, stage.holds) if stage.holds else None))
+            plan.append((stage.look, stage.needs,
+                         tuple((need, tuple(row.guard for _, row, _ in rs)) for need, rs in blocks),
+                         stage.holds))
         walks[mode] = walk = tuple(walk)
+        plans[mode] = tuple(plan)
         return walk
 
     def _update_mode(self, t: float, est: Estimate) -> None:
         """The tick's ladder: the link health check (also while disarmed: stale alerts), then
         the walked stages' rows of :attr:`mode_table` in order, until one ends it: the
         mode's walk (:meth:`_walk`) until a row is taken, the rest after it in the mode it
-        leaves the ladder in (:meth:`_walk_on`)."""
+        leaves the ladder in (:meth:`_walk_on`). A quiet tick (the last walk took no row
+        and its calm holds: :class:`core.engine.machine.Calm`) checks the calm and runs the
+        tick looks instead (the surge monitor's); news from one of them, and the tick
+        walks (the look not run again)."""
         link_problem = None
         if t - self._health_t >= HEALTH_CHECK_S:
             self._health_t = t
             link_problem = self._link_problem(t)
+        calm = self._calm
+        if calm is not None:
+            # (the calm's checks; Calm. A NaN x - 2 sigma_x walks: the guard takes x then)
+            try:   # (a wall line is compared by its fields: its inlier mask raises)
+                same = self._calm_key() == calm.key
+            except (TypeError, ValueError):
+                same = False
+            nav_t = self._nav_t
+            if (same and link_problem is None and t < calm.until
+                    and (calm.credible is None or credible(
+                        est, self.config.lost_wall_timeout_s) is calm.credible)
+                    and (calm.near_min == -math.inf
+                         or nearest_wall(est.x, est.var_x) >= calm.near_min)
+                    and (calm.nav_n < 0 or (len(nav_t) == calm.nav_n and t < max(
+                        min(nav_t.values()), calm.nav_from) + calm.nav_limit))):
+                for name, look in calm.looks:
+                    news = look(t, est)
+                    if news is not None:
+                        self._calm = None
+                        self._walk_tick(t, est, link_problem, {name: news})
+                        return
+                return
+            self._calm = None
+        self._walk_tick(t, est, link_problem, None)
+
+    def _walk_tick(self, t: float, est: Estimate, link_problem: str | None,
+                   looked: dict | None) -> None:
+        """:meth:`_update_mode`'s walk (``looked``: the news of the tick looks a calm tick ran:
+        ``Situation.looked``); when it takes no row, the calm after it
+        (:meth:`_calm_after`)."""
         s = Situation(self, t, est, link_problem)
+        s.looked = looked
         mode = self.mode_state.mode
         try:
             walk = self._walk_of[mode]
@@ -180,6 +227,78 @@ class ModeLadder:
                         return
             if holds is not None and holds(self, s) is not None:
                 return
+        if self.calm_ticks:
+            self._calm = self._calm_after(mode, s)
+
+    def _calm_key(self) -> tuple:
+        """The inputs of the ladder's guards that change only on events, compared in a calm
+        tick (``==``: each the same object, or an equal value; a fix's wall line, whose inlier
+        mask cannot be compared so, is a new object at every fix that finds one, and such a
+        comparison counts as different):
+        the mode state (the mode and reason, the operator's arm, a fix since arming, the
+        sub-states), the link's armed flag, the arming time, the fix path's findings ahead
+        and the configuration. What changes only in the ladder's walk (its actions), in
+        :meth:`set_mode`, a command (:meth:`_command`) or a link call raising
+        (``Engine._link_error``) drops the calm there instead: the setpoint, the mode state's
+        sub-states as a command sets them. (A table, guards or actions changed on a live
+        engine need ``_walk_of`` and ``_calm`` dropped.)"""
+        ms = self.mode_state
+        return (ms.mode, ms.reason, ms.operator_armed, ms.fix_since_arm, ms.evasion, ms.lost,
+                ms.failsafe, ms.ident, bool(self.link.armed), self._armed_t, self._corner,
+                self._candidate, self._end_ahead, self.config)
+
+    def _calm_after(self, mode: str, s: Situation) -> Calm | None:
+        """The calm after a walk in ``mode`` that took no row, on its Situation ``s``: the
+        rules (:data:`core.engine.machine.QUIET`) of what the walk judges, in its order (a
+        needs that the rule says gives None covers its rows and holds, as in the walk); None
+        when one has no rule or its rule cannot say."""
+        plan = self._calm_plan_of[mode]
+        calm = Calm(self._calm_key())
+        until, looks = math.inf, []
+
+        def rule(name: str) -> float | None:
+            fn = QUIET.get(name)
+            return None if fn is None else fn(self, s, calm)
+
+        for look, needs, blocks, holds in plan:
+            if look:
+                if look in TICK_LOOKS:
+                    looks.append((look, getattr(self, TICK_LOOKS[look])))
+                else:
+                    u = rule(look)
+                    if u is None:
+                        return None
+                    until = min(until, u)
+            if needs:
+                u = rule(needs)
+                if u is not None:
+                    until = min(until, u)
+                    continue
+            for row_needs, row_guards in blocks:
+                if row_needs:
+                    u = rule(row_needs)
+                    if u is not None:
+                        until = min(until, u)
+                        continue
+                for name in row_guards:
+                    u = rule(name)
+                    if u is None:
+                        return None
+                    until = min(until, u)
+            if holds:
+                u = rule(holds)
+                if u is None:
+                    return None
+                until = min(until, u)
+        if calm.broken or not until > s.t:
+            return None
+        calm.until, calm.looks = until, tuple(looks)
+        return calm
+
+    def _command(self, cmd) -> dict:
+        """A command is an event: the next tick walks (then its calm is built anew)."""
+        self._calm = None
+        return super()._command(cmd)
 
     def _walk_on(self, k: int, i: int, row: Transition, reason: str, s: Situation) -> None:
         """Row ``i`` of the ladder's stage ``k`` taken with ``reason``: unless it settles,
@@ -230,6 +349,12 @@ def note_disarmed(e, s: Situation) -> None:
     ms.fix_since_arm = False
 
 
+@quiet("note_disarmed")
+def note_disarmed_calm(e, s: Situation, calm: Calm) -> float | None:
+    """Armed (the calm's key), :func:`note_disarmed` does nothing."""
+    return math.inf if s.armed else None
+
+
 @guard
 def link_disarmed(e, s: Situation) -> str | None:
     """Not armed, and not a latched FAILSAFE (which stays visible while the link is
@@ -248,11 +373,24 @@ def not_armed(e, s: Situation) -> str | None:
     return "not armed" if not s.armed else None
 
 
+@quiet("not_armed")
+def not_armed_calm(e, s: Situation, calm: Calm) -> float | None:
+    return math.inf if s.armed else None
+
+
 # -- 6. acquire -----------------------------------------------------------------------------
 
 @guard
 def wall_acquired(e, s: Situation) -> str | None:
     return "wall acquired" if s.credible and e.mode_state.fix_since_arm else None
+
+
+@quiet("wall_acquired")
+def wall_acquired_calm(e, s: Situation, calm: Calm) -> float | None:
+    """No fix since arming (the key): none; else no credible wall, while there is none."""
+    if not e.mode_state.fix_since_arm:
+        return math.inf
+    return calm.watch_credible(False) if not s.credible else None
 
 
 @guard
@@ -270,6 +408,15 @@ def wall_lost(e, s: Situation) -> str | None:
     age, cfg = s.fix_age, e.config
     return (f"no accepted fix for {age:.1f} s" if age > cfg.lost_wall_timeout_s
             else f"estimate invalid: {getattr(s.est, 'status', 'invalid')}")
+
+
+@quiet("wall_lost")
+def wall_lost_calm(e, s: Situation, calm: Calm) -> float | None:
+    """On dead reckoning (the key: the mode, its sub-state): none; else while the wall stays
+    credible."""
+    if s.on_dead_reckoning:
+        return math.inf
+    return calm.watch_credible(True) if s.credible else None
 
 
 # -- 10. the wall modes ---------------------------------------------------------------------
@@ -290,6 +437,18 @@ def within_standoff(e, s: Situation) -> str | None:
         return (f"{x:.2f} m from the wall (2 sigma {x - near:.2f} m), below the standoff "
                 f"{cfg.min_standoff_m:g} m: backing off to x_d {e.follower.setpoint.x_d:g} m")
     return None
+
+
+@quiet("within_standoff")
+def within_standoff_calm(e, s: Situation, calm: Calm) -> float | None:
+    """Not in TOO NEAR (where it keeps giving its reason): while ``x - 2 sigma_x`` (as the
+    guard takes it, :meth:`ModeLadder._near_wall`) is not below the standoff (not a number:
+    the guard gives None too); on dead reckoning, none."""
+    if s.on_dead_reckoning:
+        return math.inf
+    if e.mode_state.mode == TOO_NEAR:
+        return None
+    return calm.watch_near(e.config.min_standoff_m)
 
 
 @guard
@@ -324,6 +483,14 @@ def something_ahead(e, s: Situation) -> str | None:
     return None
 
 
+@quiet("something_ahead")
+def something_ahead_calm(e, s: Situation, calm: Calm) -> float | None:
+    """Nothing ahead (the key: the fix path's findings): none."""
+    if e._corner is None and e._candidate is None and e._end_ahead is None:
+        return math.inf
+    return None
+
+
 @guard
 def corner_to_hold(e, s: Situation) -> str | None:
     """An inner corner within max(x_d, look-ahead) with ``corner_action`` "hold"."""
@@ -334,6 +501,12 @@ def corner_to_hold(e, s: Situation) -> str | None:
     return None
 
 
+@quiet("corner_to_hold")
+def corner_to_hold_calm(e, s: Situation, calm: Calm) -> float | None:
+    """No corner to hold (the key: the corner found, the setpoint, the configuration)."""
+    return math.inf if corner_to_hold(e, s) is None else None
+
+
 @guard
 def wall_across_the_way(e, s: Situation) -> str | None:
     """A wall across the way within the look-ahead (not yet a corner to turn)."""
@@ -341,6 +514,12 @@ def wall_across_the_way(e, s: Situation) -> str | None:
     if cand is not None and cand.x <= e.config.wall_end_lookahead_m:
         return f"wall across the way {cand.x:.2f} m ahead: holding"
     return None
+
+
+@quiet("wall_across_the_way")
+def wall_across_the_way_calm(e, s: Situation, calm: Calm) -> float | None:
+    """None across the way near (the key: the line found, the configuration)."""
+    return math.inf if wall_across_the_way(e, s) is None else None
 
 
 def _end_seen(e) -> float | None:
@@ -364,6 +543,18 @@ def wall_end_to_reverse(e, s: Situation) -> str | None:
     if end is None:
         return None
     return f"wall ends {end:.2f} m ahead: reversing (ydot_d now {-e.follower.setpoint.ydot_d:g} m/s)"
+
+
+def _end_not_near_calm(e, s: Situation, calm: Calm) -> float | None:
+    """No end within the look-ahead (the key: the end found, the configuration): neither
+    wall-end guard can give a reason, however long the fixes see it (their times are not in
+    the key: an end near walks)."""
+    end = e._end_ahead
+    return math.inf if end is None or not end <= e.config.wall_end_lookahead_m else None
+
+
+quiet("wall_end_to_reverse")(_end_not_near_calm)
+quiet("wall_end_ahead")(_end_not_near_calm)
 
 
 @action

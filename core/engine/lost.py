@@ -12,7 +12,8 @@ from core.fusion import Estimate
 from core.modes import LOST_WALL, TOO_NEAR
 from core.station import STATION_DEADBAND_M, StationHold
 from core.engine.config import TOO_NEAR_HYSTERESIS_M
-from core.engine.machine import FailsafeState, Situation, action, guard
+from core.engine.machine import (CALM_MARGIN_S, Calm, FailsafeState, Situation, action, guard,
+                                 quiet)
 
 #: what each lost-wall failsafe action does, as its reason says
 FAILSAFE_DOES = {"zero": "zero thrust, holding off the last known wall on dead reckoning "
@@ -134,6 +135,22 @@ def wall_reacquired(e, s: Situation) -> str | None:
     return None
 
 
+@quiet("wall_reacquired")
+def wall_reacquired_calm(e, s: Situation, calm: Calm) -> float | None:
+    """Not on dead reckoning (the key): none; else while there is no credible wall."""
+    if not s.on_dead_reckoning:
+        return math.inf
+    return calm.watch_credible(False) if not s.credible else None
+
+
+def _lost_clock_until(e, limit_s: float) -> float | None:
+    """Before the lost-wall clock (the key's ``mode_state.lost``) reaches ``limit_s``, s."""
+    since = e.mode_state.lost.since
+    if since is None:   # (stopped: it reads 0)
+        return math.inf if 0.0 < limit_s else None
+    return since + limit_s - CALM_MARGIN_S
+
+
 @guard
 def lost_too_long(e, s: Situation) -> str | None:
     """``lost_failsafe_s`` on dead reckoning: FAILSAFE with the configured action."""
@@ -146,6 +163,13 @@ def lost_too_long(e, s: Situation) -> str | None:
     act = cfg.failsafe_action
     return (f"wall lost for {lost_for:.1f} s (lost_failsafe_s {cfg.lost_failsafe_s:g} s): "
             f"action {act}: {FAILSAFE_DOES[act]}")
+
+
+@quiet("lost_too_long")
+def lost_too_long_calm(e, s: Situation, calm: Calm) -> float | None:
+    if not s.on_dead_reckoning:
+        return math.inf
+    return _lost_clock_until(e, e.config.lost_failsafe_s)
 
 
 @action
@@ -169,6 +193,13 @@ def lost_alarm_due(e, s: Situation) -> str | None:
     return (f"wall lost for {lost_for:.1f} s (lost_hold_s {cfg.lost_hold_s:g} s): FAILSAFE "
             f"({cfg.failsafe_action}) at {cfg.lost_failsafe_s:g} s; holding off the last known "
             f"wall on dead reckoning meanwhile")
+
+
+@quiet("lost_alarm_due")
+def lost_alarm_due_calm(e, s: Situation, calm: Calm) -> float | None:
+    if not s.on_dead_reckoning or e.mode_state.lost.level == "alarm":
+        return math.inf
+    return _lost_clock_until(e, e.config.lost_hold_s)
 
 
 @action
@@ -200,6 +231,14 @@ def dead_reckoned_within_standoff(e, s: Situation) -> str | None:
             f"(dead-reckoned {est.x:.2f} m - 2 sigma {two_sigma:.2f} m), inside the standoff "
             f"{cfg.min_standoff_m:g} m: backing off on dead reckoning to "
             f"{e._hold_off_m(est):.2f} m")
+
+
+@quiet("dead_reckoned_within_standoff")
+def dead_reckoned_within_standoff_calm(e, s: Situation, calm: Calm) -> float | None:
+    """While ``x - 2 sigma_x`` is not below the standoff (the guard's is None without dead
+    reckoning or a finite figure: the watch's, ``Engine._near_wall``, is then at most
+    stricter)."""
+    return calm.watch_near(e.config.min_standoff_m)
 
 
 @action

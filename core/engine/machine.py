@@ -182,10 +182,13 @@ class Situation:
         look.
     found : dict
         What a guard found for its row's enter action (the evasion's heading, ...).
+    looked : dict or None
+        The news of the tick looks (:data:`TICK_LOOKS`) already run this tick, by name (a
+        calm tick's, :class:`Calm`): their actions take it instead of running again.
     """
 
     __slots__ = ("engine", "t", "est", "link_problem", "surge_event", "found", "_nav", "armed",
-                 "fix_age", "credible", "on_dead_reckoning")
+                 "fix_age", "credible", "on_dead_reckoning", "looked")
 
     def __init__(self, engine: Any, t: float, est: "Estimate",
                  link_problem: str | None = None) -> None:
@@ -193,11 +196,11 @@ class Situation:
         self.surge_event: str | None = None
         self.found: dict = {}
         self._nav: tuple[str | None] | None = None
+        self.looked: dict | None = None
         self.armed: bool = engine.armed
         # (the fusion's fix_age(t): the tick's estimate is propagated to this t)
         self.fix_age: float = est.fix_age_s
-        self.credible: bool = (bool(est.valid)
-                               and self.fix_age <= engine.config.lost_wall_timeout_s)
+        self.credible: bool = credible(est, engine.config.lost_wall_timeout_s)
         self.on_dead_reckoning: bool = engine._on_dead_reckoning
 
     def mode_changed(self) -> None:
@@ -211,6 +214,85 @@ class Situation:
         if self._nav is None:
             self._nav = (self.engine._nav_problem(self.t),)
         return self._nav[0] or self.link_problem
+
+
+def credible(est: "Estimate", lost_wall_timeout_s: float) -> bool:
+    """A credible wall: the estimate valid and its fix no older than ``lost_wall_timeout_s``
+    (s): :attr:`Situation.credible`, and what a calm tick watches of it (:class:`Calm`)."""
+    return bool(est.valid) and est.fix_age_s <= lost_wall_timeout_s
+
+
+#: how far before a deadline a calm tick walks again, s (a guard's ``t - since > limit`` and
+#: the calm's ``t < since + limit - CALM_MARGIN_S`` differ by rounding, ~1e-11 s at a day)
+CALM_MARGIN_S = 1e-6
+
+
+class Calm:
+    """What a quiet tick checks instead of the ladder's walk (``Engine._calm``), built after a
+    walk in which no row was taken (``ModeLadder._calm_after``) from the :data:`QUIET` rules of
+    every guard and look that walk judged: while the inputs that change only on events are the
+    same objects (:attr:`key`: the mode, its reason, the core armed, the sub-states, the fix
+    path's findings, the configuration, the link, the table flown), ``t`` is before
+    :attr:`until` (the earliest deadline of a timed guard: a device's age, the lost-wall
+    clock) and the continuous values watched are on the quiet side (the standoff rule's
+    ``x - 2 sigma_x`` not below :attr:`near_min`, a credible wall as :attr:`credible`, the
+    navigation devices' last samples no older than when it was built), every guard the walk
+    judges gives None again and every look does nothing but the tick looks (:attr:`looks`:
+    the surge monitor's, which runs every tick). When in doubt (a guard or look without a rule,
+    a rule that cannot say) there is no calm and the tick walks.
+
+    Attributes
+    ----------
+    key : tuple
+        The event inputs (``ModeLadder._calm_key``), compared by identity.
+    until : float
+        A calm tick's ``t`` is below it, s.
+    near_min : float
+        ``Engine._near_wall(est)[1]`` is not below it, m (-inf: not watched).
+    credible : bool or None
+        :func:`credible` of the tick's estimate is it (None: not watched).
+    nav_n : int
+        The navigation devices' sample times (``Engine._nav_t``) watched: as many of them as
+        now (-1: not watched) ...
+    nav_from, nav_limit : float
+        ... and ``t`` below the oldest of them (no earlier than ``nav_from``: the arming
+        time, -inf) + ``nav_limit`` (``nav_stale_timeout_s`` - :data:`CALM_MARGIN_S`), s:
+        every device younger than the timeout (a device not heard yet counts from arming:
+        :attr:`until`).
+    looks : tuple of (str, callable)
+        The tick looks run in a calm tick, in the walk's order (:data:`TICK_LOOKS`).
+    broken : bool
+        Two rules asked for opposite watches (no calm).
+    """
+
+    __slots__ = ("key", "until", "near_min", "credible", "nav_n", "nav_from", "nav_limit",
+                 "looks", "broken")
+
+    def __init__(self, key: tuple) -> None:
+        self.key, self.until, self.near_min = key, math.inf, -math.inf
+        self.credible: bool | None = None
+        self.nav_n, self.nav_from, self.nav_limit = -1, -math.inf, -math.inf
+        self.looks: tuple = ()
+        self.broken = False
+
+    def watch_near(self, near_min: float) -> float:
+        """Watch ``x - 2 sigma_x`` not below ``near_min`` (m); returns inf (a rule's until)."""
+        self.near_min = max(self.near_min, near_min)
+        return math.inf
+
+    def watch_credible(self, value: bool) -> float:
+        """Watch a credible wall staying ``value``; returns inf (a rule's until)."""
+        if self.credible is not None and self.credible is not value:
+            self.broken = True
+        self.credible = value
+        return math.inf
+
+    def watch_nav(self, nav_t: dict, armed_t: float | None, limit_s: float) -> None:
+        """Watch the navigation devices (``Engine._nav_t``, as many as now) all younger than
+        ``limit_s``, their ages counted from ``armed_t`` at the earliest."""
+        self.nav_n = len(nav_t)
+        self.nav_from = -math.inf if armed_t is None else armed_t
+        self.nav_limit = limit_s - CALM_MARGIN_S
 
 
 Guard = Callable[[Any, Situation], "str | None"]
@@ -231,3 +313,27 @@ def action(fn: Action) -> Action:
     """Register ``fn`` as the action of its name (:data:`ACTIONS`)."""
     ACTIONS[fn.__name__] = fn
     return fn
+
+
+Rule = Callable[[Any, Situation, Calm], "float | None"]
+#: the calm's rules (:class:`Calm`), by the name of the guard or look each is for: judged
+#: after a walk in which no row was taken, on that tick's Situation, ``rule(engine, s, calm)``
+#: gives the time before which the guard gives None (the look does nothing) while the calm's
+#: key and watches hold (it adds its watches to ``calm``), inf for no deadline; None when it
+#: cannot say (the guard gave a reason: a needs, whose rows are then judged; or the inputs
+#: are not ones a calm watches): then the tick walks. A rule only reads (no effects).
+QUIET: dict[str, Rule] = {}
+#: the looks a calm tick still runs (their own state moves every tick: the surge monitor's
+#: window), by name: the engine's method ``method(t, est)`` that gives the look's news, None
+#: when there is none (the calm holds); the look's action takes a calm tick's news from
+#: ``Situation.looked``
+TICK_LOOKS: dict[str, str] = {}
+
+
+def quiet(name: str) -> Callable[[Rule], Rule]:
+    """Register the decorated function as the calm's rule of the guard or look ``name``
+    (:data:`QUIET`)."""
+    def register(fn: Rule) -> Rule:
+        QUIET[name] = fn
+        return fn
+    return register

@@ -80,6 +80,10 @@ NOT_STATE: dict[str, dict[str, tuple[str, str]]] = {
         "recorder": (CONFIG, "wiring"),
         "_walk_of": (DERIVED, "the tick's ladder of each mode flown, built from the mode table "
                               "at its first tick in it (core.engine.ladder)"),
+        "_calm_plan_of": (DERIVED, "the names of what each mode's walk judges, for its calm "
+                                   "(core.engine.ladder, built with _walk_of)"),
+        "_calm": (DERIVED, "what a quiet tick checks instead of the walk, built after a walk "
+                           "that took no row (core.engine.machine.Calm); None: the next walks"),
         "scan_planner": (CONFIG, "ScanPlanner: EngineConfig.scan and the look-ahead, no state"),
         "sweep_trace": (EPHEMERAL, "display: the last beams for the console's sweep (telemetry)"),
         "_wall_clock": (CONFIG, "wiring: the wall clock for loop timing"),

@@ -12,7 +12,15 @@ import numpy as np
 from core.detect import WallFix
 from core.modes import FAILSAFE
 from core.engine.config import NAV_DEVICES
-from core.engine.machine import FailsafeState, Situation, action, guard
+from core.engine.machine import (CALM_MARGIN_S, Calm, FailsafeState, Situation, action, guard,
+                                 quiet)
+
+
+def _age_from(last: float | None, armed_t: float | None) -> float | None:
+    """When a navigation device's age counts from, s: its last sample, but from arming at the
+    earliest (a link just armed has had no time to speak: the later of the two); None when
+    neither."""
+    return last if armed_t is None or (last is not None and not armed_t > last) else armed_t
 
 
 class Watchdog:
@@ -23,10 +31,7 @@ class Watchdog:
         nav_t, alerted = self._nav_t, self._stale_alerted
         for dev in NAV_DEVICES:
             last = nav_t.get(dev)
-            # ages count from arming at the earliest: a link just armed has had no time to
-            # speak (the later of the two: max(last, armed_t))
-            ref = last if armed_t is None or (last is not None and not armed_t > last) \
-                else armed_t
+            ref = _age_from(last, armed_t)
             age = math.inf if ref is None else t - ref
             if age > limit:
                 if dev not in alerted:
@@ -59,7 +64,9 @@ class Watchdog:
         return None
 
     def _link_error(self, text: str) -> None:
-        """A link call raised: failsafe (zero thrust, try to disarm), keep the loop running."""
+        """A link call raised: failsafe (zero thrust, try to disarm), keep the loop running
+        (an event: the next tick walks the ladder)."""
+        self._calm = None
         self.tau = np.zeros(4)
         ms = self.mode_state
         ms.operator_armed = False
@@ -106,6 +113,28 @@ def navigation_or_link_down(e, s: Situation) -> str | None:
     """Navigation stale (DVL, gyro or depth older than ``nav_stale_timeout_s``) or a link
     down for ``link_down_timeout_s``: the problem, the FAILSAFE's reason."""
     return s.problem or None
+
+
+@quiet("navigation_or_link_down")
+def navigation_or_link_down_calm(e, s: Situation, calm: Calm) -> float | None:
+    """No problem now, none of the navigation devices alerted stale (its recovery is said on
+    the walk): while each is younger than ``nav_stale_timeout_s`` (watched every tick on
+    their sample times; one not heard from yet: until arming + the timeout); the link's
+    problem is judged by the health check, which a calm tick runs on its schedule as the
+    walk does (a problem: the tick walks)."""
+    if s.problem or s.link_problem:
+        return None
+    alerted = e._stale_alerted
+    if any(dev in alerted for dev in NAV_DEVICES):
+        return None
+    nav_t, armed_t, limit = e._nav_t, e._armed_t, e.config.nav_stale_timeout_s
+    if not nav_t or any(dev not in NAV_DEVICES for dev in nav_t):
+        return None
+    refs = [_age_from(nav_t.get(dev), armed_t) for dev in NAV_DEVICES]
+    if None in refs:
+        return None
+    calm.watch_nav(nav_t, armed_t, limit)
+    return math.inf if len(nav_t) == len(NAV_DEVICES) else min(refs) + limit - CALM_MARGIN_S
 
 
 @action

@@ -1,0 +1,175 @@
+"""The ladder's calm ticks (core.engine.ladder, core.engine.machine.Calm): a tick on which the
+last walk's calm holds checks it instead of walking, and must change nothing: the same
+modes, reasons, alerts and thrust at the same ticks as an engine that walks every tick
+(``calm_ticks = False``), through faults, a current and the operator's commands."""
+from __future__ import annotations
+
+import tomllib
+from dataclasses import replace
+
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from core.clock import run_lockstep
+from core.engine import Engine
+from core.recording.base import EngineRecorder
+from sim.experiments.campaign import to_toml
+from sim.scenario import BUILTINS, build, parse_scenario
+
+
+class Walking(Engine):
+    """The reference: every tick walks the ladder."""
+
+    calm_ticks = False
+
+
+class _Log(EngineRecorder):
+    def __init__(self) -> None:
+        self.events: list[tuple] = []
+
+    def write(self, kind: str, t: float, payload: dict) -> None:
+        if kind == "mode":
+            self.events.append(("mode", round(t, 2), payload["from"], payload["to"],
+                                payload["reason"]))
+        elif kind == "alert":
+            self.events.append(("alert", round(t, 2), payload["level"], payload["text"]))
+
+
+def _scenario(base: str, current: tuple[float, float], faults: list[dict], seed: int):
+    """The built-in ``base`` with a current (speed m/s, towards deg) and ``faults``, as
+    ``sonarservo run`` parses a written scenario (the fault validated as a campaign's)."""
+    data = tomllib.loads(BUILTINS[base])
+    data["current"] = {"speed_mps": current[0], "direction_deg": current[1]}
+    data["faults"] = faults
+    return parse_scenario(to_toml(data), "calm", "test"), seed
+
+
+def _fly(engine_cls, sc, seed: int, duration: float, commands: dict, **config) -> dict:
+    """Fly ``sc`` at fix fidelity in lockstep with an ``engine_cls`` engine (``config``:
+    EngineConfig keys over the scenario's), the faults' re-arms and ``commands`` (tick index
+    -> command) applied between ticks; the mode changes and alerts in order, and each tick's
+    mode, reason and thrust."""
+    _, link, cfg = build(sc, seed, fidelity="fix")
+    cfg = replace(cfg, **config)
+    log = _Log()
+    eng = engine_cls(link, cfg, recorder=log)
+    assert eng.command({"op": "arm"})["ok"]
+    ticks: list[tuple] = []
+    calm: list[str] = []   # the mode of each tick that ended calm
+
+    def on_tick(e) -> None:
+        if link.faults is not None:
+            link.faults.on_tick(e, e.t)
+        ticks.append((round(e.t, 2), str(e.mode), e.mode_reason, tuple(e.tau.tolist())))
+        if e._calm is not None:
+            calm.append(str(e.mode))
+        cmd = commands.get(len(ticks))
+        if cmd is not None:
+            log.events.append(("command", round(e.t, 2), repr(cmd), repr(e.command(cmd))))
+
+    run_lockstep(eng, link, duration, on_tick)
+    return {"events": log.events, "ticks": ticks, "calm": calm}
+
+
+def _same(a: dict, b: dict) -> None:
+    assert a["events"] == b["events"]
+    for ta, tb in zip(a["ticks"], b["ticks"]):
+        assert ta == tb
+    assert len(a["ticks"]) == len(b["ticks"])
+
+
+FAULTS = st.sampled_from([
+    None,
+    {"kind": "thruster", "axis": "X", "mode": "stuck", "rearm_after_s": 2.0},
+    {"kind": "thruster", "axis": "X", "mode": "weak", "gain": 0.2},
+    {"kind": "dvl_lock_loss", "rearm_after_s": 1.0},
+    {"kind": "sonar_blackout"},
+    {"kind": "gyro_invalid", "rearm_after_s": 1.0},
+    {"kind": "unplugged", "device": "depth", "rearm_after_s": 1.0},
+    {"kind": "current_surge", "speed_mps": 0.4, "direction_deg": 0.0},
+])
+COMMANDS = st.sampled_from([
+    {"op": "disarm"}, {"op": "arm"}, {"op": "stop"}, {"op": "ident"}, {"op": "ident_stop"},
+    {"op": "set", "key": "x_d", "value": 1.6}, {"op": "set", "key": "x_d", "value": 2.5},
+    {"op": "set", "key": "ydot_d", "value": -0.2}, {"op": "set", "key": "ydot_d", "value": 0.0},
+])
+
+
+@settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(base=st.sampled_from(["paper-calm", "paper-waves", "wall-end"]),
+       current=st.tuples(st.floats(0.0, 0.3), st.floats(0.0, 360.0)),
+       fault=FAULTS, start=st.floats(2.0, 14.0), length=st.floats(0.5, 12.0),
+       seed=st.integers(1, 10_000),
+       commands=st.dictionaries(st.integers(1, 1000), COMMANDS, max_size=4),
+       nav_stale_s=st.sampled_from([1.0, 0.4]))
+def test_calm_ticks_give_the_modes_reasons_alerts_and_thrust_of_a_walk_every_tick(
+        base, current, fault, start, length, seed, commands, nav_stale_s):
+    """Random scenarios (a current, one fault, up to four operator commands at random ticks,
+    the navigation timeout the default or shorter than the fusion's holds) flown 20 s by
+    both engines: the same mode changes with their reasons, the same alerts and commands'
+    acks in the same order, the same mode, reason and thrust every tick."""
+    faults = [] if fault is None else [{**fault, "start_s": start, "duration_s": length}]
+    sc, seed = _scenario(base, current, faults, seed)
+    calm = _fly(Engine, sc, seed, 20.0, commands, nav_stale_timeout_s=nav_stale_s)
+    walk = _fly(Walking, sc, seed, 20.0, commands, nav_stale_timeout_s=nav_stale_s)
+    assert walk["calm"] == []
+    _same(calm, walk)
+
+
+def test_a_quiet_run_is_calm_on_most_ticks_and_walks_on_its_events():
+    """paper-waves in a 0.2 m/s current across the wall, 30 s: after the approach, most
+    ticks are calm (the walk only on the calm's deadlines and events), and nothing differs
+    from walking every tick."""
+    sc, seed = _scenario("paper-waves", (0.2, 90.0), [], 3)
+    calm = _fly(Engine, sc, seed, 30.0, {})
+    walk = _fly(Walking, sc, seed, 30.0, {})
+    _same(calm, walk)
+    assert len(calm["calm"]) > 0.8 * len(calm["ticks"]), (len(calm["calm"]), len(calm["ticks"]))
+
+
+def test_a_stuck_surge_thruster_is_evaded_at_the_same_tick_as_by_the_walk():
+    """The surge thruster stuck full ahead on the approach (tests/test_actuator_fault.py's):
+    the monitor's fault comes in a calm tick (its tick look), the walk that follows takes
+    the evasion at that tick, then FAILSAFE once clear, as the engine walking every tick."""
+    faults = [{"kind": "thruster", "axis": "X", "mode": "stuck", "start_s": 0.5,
+               "duration_s": 20.0}]
+    sc, seed = _scenario("paper-calm", (0.1, 90.0), faults, 1)
+    calm = _fly(Engine, sc, seed, 25.0, {})
+    walk = _fly(Walking, sc, seed, 25.0, {})
+    _same(calm, walk)
+    modes = [e[3] for e in calm["events"] if e[0] == "mode"]
+    assert "TOO NEAR" in modes and "FAILSAFE" in modes, modes
+
+
+def test_the_lost_wall_clock_alarm_and_failsafe_come_at_the_walks_ticks():
+    """A sonar blackout of 35 s in a 0.2 m/s current: LOST WALL (calm between the lost-wall
+    clock's deadlines), its alarm at lost_hold_s and its FAILSAFE at lost_failsafe_s at the
+    same ticks and with the same reasons as walking every tick."""
+    faults = [{"kind": "sonar_blackout", "start_s": 8.0, "duration_s": 35.0}]
+    sc, seed = _scenario("paper-calm", (0.2, 90.0), faults, 2)
+    calm = _fly(Engine, sc, seed, 45.0, {})
+    walk = _fly(Walking, sc, seed, 45.0, {})
+    _same(calm, walk)
+    modes = [e[3] for e in calm["events"] if e[0] == "mode"]
+    assert "LOST WALL" in modes and "FAILSAFE" in modes, modes
+    assert any(a[0] == "alert" and a[2] == "alarm" and "lost_hold_s" in a[3]
+               for a in calm["events"])
+    lost = sum(1 for t in calm["ticks"] if t[1] == "LOST WALL")
+    assert calm["calm"].count("LOST WALL") > 0.8 * lost, (calm["calm"].count("LOST WALL"), lost)
+
+
+def test_a_dvl_lock_lost_while_calm_is_a_navigation_failsafe_at_the_walks_tick():
+    """The DVL's bottom lock lost at 8 s while SERVOING in a 0.2 m/s current, with a
+    navigation timeout (0.4 s) shorter than the fusion's hold of the DVL (the estimate stays
+    valid past it): the calm's deadline (the DVL's last sample + nav_stale_timeout_s) ends it
+    in time for the navigation FAILSAFE at the walk's tick, with its reason, and the re-arm
+    after it."""
+    faults = [{"kind": "dvl_lock_loss", "start_s": 8.0, "duration_s": 3.0,
+               "rearm_after_s": 1.0}]
+    sc, seed = _scenario("paper-calm", (0.2, 90.0), faults, 4)
+    calm = _fly(Engine, sc, seed, 16.0, {}, nav_stale_timeout_s=0.4)
+    walk = _fly(Walking, sc, seed, 16.0, {}, nav_stale_timeout_s=0.4)
+    _same(calm, walk)
+    stale = [e for e in calm["events"] if e[0] == "mode" and e[3] == "FAILSAFE"]
+    assert stale and stale[0][4].startswith("navigation stale: dvl"), calm["events"]
+    assert calm["calm"].count("SERVOING") > 200
