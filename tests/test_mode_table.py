@@ -275,6 +275,7 @@ def test_a_guard_skipped_when_its_needs_gives_none_would_give_none(scenario, sec
 
     class CheckedEngine(Engine):
         guards = {**Engine.guards, need: checked}
+        calm_ticks = False   # (the walk's claim, judged on every tick: no calm ticks)
 
     sc = (parse_scenario(FULL_AHEAD, "full-ahead", "test") if scenario == "full-ahead"
           else load_scenario(scenario))

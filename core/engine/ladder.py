@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import replace as _replace
+from operator import attrgetter
 
 from core.control import nearest_wall
 from core.fossen import wrap
@@ -22,6 +23,23 @@ from core.engine.config import (CORNER_DONE_DEG, FOREIGN_ARM_ALERT_S, FOREIGN_AR
                                 TOO_NEAR_HYSTERESIS_M)
 from core.engine.machine import (ACTIONS, GUARDS, QUIET, TICK_LOOKS, Calm, Situation, action,
                                  credible, guard, quiet)
+
+
+#: the calm's key (:class:`core.engine.machine.Calm`): the inputs of the ladder's guards that
+#: change only on events, read as one tuple of the engine and compared in a calm tick (``==``:
+#: each the same object, or an equal value; a fix's wall line, whose inlier mask cannot be
+#: compared so, is a new object at every fix that finds one, and such a comparison counts as
+#: different): the mode state (the mode and reason, the operator's arm, a fix since arming,
+#: the sub-states), the link's armed flag, the arming time, the fix path's findings ahead and
+#: the configuration. What changes only in the ladder's walk (its actions), in
+#: :meth:`ModeLadder.set_mode`, a command (:meth:`ModeLadder._command`) or a link call raising
+#: (``Engine._link_error``) drops the calm there instead: the setpoint, the sub-states as a
+#: command sets them. (A table, guards or actions changed on a live engine need ``_walk_of``
+#: and ``_calm`` dropped.)
+CALM_KEY = attrgetter("mode_state.mode", "mode_state.reason", "mode_state.operator_armed",
+                      "mode_state.fix_since_arm", "mode_state.evasion", "mode_state.lost",
+                      "mode_state.failsafe", "mode_state.ident", "link.armed", "_armed_t",
+                      "_corner", "_candidate", "_end_ahead", "config")
 
 
 class ModeLadder:
@@ -179,7 +197,7 @@ class ModeLadder:
         if calm is not None:
             # (the calm's checks; Calm. A NaN x - 2 sigma_x walks: the guard takes x then)
             try:   # (a wall line is compared by its fields: its inlier mask raises)
-                same = self._calm_key() == calm.key
+                same = CALM_KEY(self) == calm.key
             except (TypeError, ValueError):
                 same = False
             nav_t = self._nav_t
@@ -230,30 +248,13 @@ class ModeLadder:
         if self.calm_ticks:
             self._calm = self._calm_after(mode, s)
 
-    def _calm_key(self) -> tuple:
-        """The inputs of the ladder's guards that change only on events, compared in a calm
-        tick (``==``: each the same object, or an equal value; a fix's wall line, whose inlier
-        mask cannot be compared so, is a new object at every fix that finds one, and such a
-        comparison counts as different):
-        the mode state (the mode and reason, the operator's arm, a fix since arming, the
-        sub-states), the link's armed flag, the arming time, the fix path's findings ahead
-        and the configuration. What changes only in the ladder's walk (its actions), in
-        :meth:`set_mode`, a command (:meth:`_command`) or a link call raising
-        (``Engine._link_error``) drops the calm there instead: the setpoint, the mode state's
-        sub-states as a command sets them. (A table, guards or actions changed on a live
-        engine need ``_walk_of`` and ``_calm`` dropped.)"""
-        ms = self.mode_state
-        return (ms.mode, ms.reason, ms.operator_armed, ms.fix_since_arm, ms.evasion, ms.lost,
-                ms.failsafe, ms.ident, bool(self.link.armed), self._armed_t, self._corner,
-                self._candidate, self._end_ahead, self.config)
-
     def _calm_after(self, mode: str, s: Situation) -> Calm | None:
         """The calm after a walk in ``mode`` that took no row, on its Situation ``s``: the
         rules (:data:`core.engine.machine.QUIET`) of what the walk judges, in its order (a
         needs that the rule says gives None covers its rows and holds, as in the walk); None
         when one has no rule or its rule cannot say."""
         plan = self._calm_plan_of[mode]
-        calm = Calm(self._calm_key())
+        calm = Calm(CALM_KEY(self))
         until, looks = math.inf, []
 
         def rule(name: str) -> float | None:

@@ -231,8 +231,8 @@ class Calm:
     """What a quiet tick checks instead of the ladder's walk (``Engine._calm``), built after a
     walk in which no row was taken (``ModeLadder._calm_after``) from the :data:`QUIET` rules of
     every guard and look that walk judged: while the inputs that change only on events are the
-    same objects (:attr:`key`: the mode, its reason, the core armed, the sub-states, the fix
-    path's findings, the configuration, the link, the table flown), ``t`` is before
+    same (:attr:`key`: the mode, its reason, the operator's arm and the link's, the
+    sub-states, the fix path's findings, the configuration), ``t`` is before
     :attr:`until` (the earliest deadline of a timed guard: a device's age, the lost-wall
     clock) and the continuous values watched are on the quiet side (the standoff rule's
     ``x - 2 sigma_x`` not below :attr:`near_min`, a credible wall as :attr:`credible`, the
@@ -244,7 +244,7 @@ class Calm:
     Attributes
     ----------
     key : tuple
-        The event inputs (``ModeLadder._calm_key``), compared by identity.
+        The event inputs (``core.engine.ladder.CALM_KEY``), compared in a calm tick.
     until : float
         A calm tick's ``t`` is below it, s.
     near_min : float
