@@ -173,3 +173,16 @@ def test_a_dvl_lock_lost_while_calm_is_a_navigation_failsafe_at_the_walks_tick()
     stale = [e for e in calm["events"] if e[0] == "mode" and e[3] == "FAILSAFE"]
     assert stale and stale[0][4].startswith("navigation stale: dvl"), calm["events"]
     assert calm["calm"].count("SERVOING") > 200
+
+
+def test_corners_turned_in_the_tank_circuit_at_the_walks_ticks():
+    """tank-circuit (corners: the fixes' wall lines ahead, CORNER, WALL END) in a 0.1 m/s
+    current, 100 s (two corners turned): the same as walking every tick, with calm ticks
+    between the corners."""
+    sc, seed = _scenario("tank-circuit", (0.1, 45.0), [], 1)
+    calm = _fly(Engine, sc, seed, 100.0, {})
+    walk = _fly(Walking, sc, seed, 100.0, {})
+    _same(calm, walk)
+    modes = [e[3] for e in calm["events"] if e[0] == "mode"]
+    assert modes.count("CORNER") == 2, modes
+    assert calm["calm"].count("SERVOING") > 0.5 * sum(1 for t in calm["ticks"] if t[1] == "SERVOING")

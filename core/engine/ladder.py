@@ -195,19 +195,22 @@ class ModeLadder:
             link_problem = self._link_problem(t)
         calm = self._calm
         if calm is not None:
-            # (the calm's checks; Calm. A NaN x - 2 sigma_x walks: the guard takes x then)
-            try:   # (a wall line is compared by its fields: its inlier mask raises)
-                same = CALM_KEY(self) == calm.key
+            # the calm's checks (Calm): the key equal, before the deadline, the watches on
+            # their quiet side. A comparison or figure that raises (a wall line's inlier
+            # mask, a value that is not a number) or a NaN x - 2 sigma_x (the guard takes x
+            # then) does not hold: the tick walks
+            try:
+                nav_t = self._nav_t
+                holds = (link_problem is None and t < calm.until and CALM_KEY(self) == calm.key
+                         and (calm.credible is None or credible(
+                             est, self.config.lost_wall_timeout_s) is calm.credible)
+                         and (calm.near_min == -math.inf
+                              or nearest_wall(est.x, est.var_x) >= calm.near_min)
+                         and (calm.nav_n < 0 or (len(nav_t) == calm.nav_n and t < max(
+                             min(nav_t.values()), calm.nav_from) + calm.nav_limit)))
             except (TypeError, ValueError):
-                same = False
-            nav_t = self._nav_t
-            if (same and link_problem is None and t < calm.until
-                    and (calm.credible is None or credible(
-                        est, self.config.lost_wall_timeout_s) is calm.credible)
-                    and (calm.near_min == -math.inf
-                         or nearest_wall(est.x, est.var_x) >= calm.near_min)
-                    and (calm.nav_n < 0 or (len(nav_t) == calm.nav_n and t < max(
-                        min(nav_t.values()), calm.nav_from) + calm.nav_limit))):
+                holds = False
+            if holds:
                 for name, look in calm.looks:
                     news = look(t, est)
                     if news is not None:
