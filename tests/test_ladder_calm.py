@@ -90,28 +90,32 @@ FAULTS = st.sampled_from([
 ])
 COMMANDS = st.sampled_from([
     {"op": "disarm"}, {"op": "arm"}, {"op": "stop"}, {"op": "ident"}, {"op": "ident_stop"},
-    {"op": "set", "key": "x_d", "value": 1.6}, {"op": "set", "key": "x_d", "value": 2.5},
+    {"op": "set", "key": "x_d", "value": 1.1}, {"op": "set", "key": "x_d", "value": 1.6},
+    {"op": "set", "key": "x_d", "value": 2.5},
     {"op": "set", "key": "ydot_d", "value": -0.2}, {"op": "set", "key": "ydot_d", "value": 0.0},
 ])
 
 
-@settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=10, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(base=st.sampled_from(["paper-calm", "paper-waves", "wall-end"]),
        current=st.tuples(st.floats(0.0, 0.3), st.floats(0.0, 360.0)),
        fault=FAULTS, start=st.floats(2.0, 14.0), length=st.floats(0.5, 12.0),
        seed=st.integers(1, 10_000),
        commands=st.dictionaries(st.integers(1, 1000), COMMANDS, max_size=4),
-       nav_stale_s=st.sampled_from([1.0, 0.4]))
+       nav_stale_s=st.sampled_from([1.0, 0.4]), lost_s=st.sampled_from([(10.0, 30.0), (2.0, 5.0)]))
 def test_calm_ticks_give_the_modes_reasons_alerts_and_thrust_of_a_walk_every_tick(
-        base, current, fault, start, length, seed, commands, nav_stale_s):
+        base, current, fault, start, length, seed, commands, nav_stale_s, lost_s):
     """Random scenarios (a current, one fault, up to four operator commands at random ticks,
-    the navigation timeout the default or shorter than the fusion's holds) flown 20 s by
-    both engines: the same mode changes with their reasons, the same alerts and commands'
-    acks in the same order, the same mode, reason and thrust every tick."""
+    the navigation timeout the default or shorter than the fusion's holds, the lost-wall
+    alarm and FAILSAFE the defaults or within the run) flown 20 s by both engines: the same
+    mode changes with their reasons, the same alerts and commands' acks in the same order,
+    the same mode, reason and thrust every tick."""
     faults = [] if fault is None else [{**fault, "start_s": start, "duration_s": length}]
     sc, seed = _scenario(base, current, faults, seed)
-    calm = _fly(Engine, sc, seed, 20.0, commands, nav_stale_timeout_s=nav_stale_s)
-    walk = _fly(Walking, sc, seed, 20.0, commands, nav_stale_timeout_s=nav_stale_s)
+    config = dict(nav_stale_timeout_s=nav_stale_s, lost_hold_s=lost_s[0],
+                  lost_failsafe_s=lost_s[1])
+    calm = _fly(Engine, sc, seed, 20.0, commands, **config)
+    walk = _fly(Walking, sc, seed, 20.0, commands, **config)
     assert walk["calm"] == []
     _same(calm, walk)
 
@@ -186,3 +190,17 @@ def test_corners_turned_in_the_tank_circuit_at_the_walks_ticks():
     modes = [e[3] for e in calm["events"] if e[0] == "mode"]
     assert modes.count("CORNER") == 2, modes
     assert calm["calm"].count("SERVOING") > 0.5 * sum(1 for t in calm["ticks"] if t[1] == "SERVOING")
+
+
+def test_a_setpoint_near_the_standoff_is_too_near_at_the_walks_tick():
+    """x_d set to 1.1 m (just beyond the 1.0 m standoff) at 6 s in waves and a 0.2 m/s
+    current: calm on the way in, the standoff rule's x - 2 sigma_x watched every tick, TOO
+    NEAR at the walk's tick with its reason (fails when the calm does not watch it)."""
+    sc, seed = _scenario("paper-waves", (0.2, 90.0), [], 2)
+    cmds = {300: {"op": "set", "key": "x_d", "value": 1.1}}
+    calm = _fly(Engine, sc, seed, 16.0, cmds)
+    walk = _fly(Walking, sc, seed, 16.0, cmds)
+    _same(calm, walk)
+    near = [e for e in calm["events"] if e[0] == "mode" and e[3] == "TOO NEAR"]
+    assert near and "below the standoff" in near[0][4], calm["events"]
+    assert calm["calm"].count("SERVOING") > 300
