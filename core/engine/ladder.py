@@ -256,7 +256,9 @@ class ModeLadder:
         rules (:data:`core.engine.machine.QUIET`) of what the walk judges, in its order (a
         needs that the rule says gives None covers its rows and holds, as in the walk); None
         when one has no rule or its rule cannot say."""
-        plan = self._calm_plan_of[mode]
+        plan = self.__dict__.get("_calm_plan_of", {}).get(mode)
+        if plan is None:   # (the walks' cache dropped without it: none until rebuilt)
+            return None
         calm = Calm(CALM_KEY(self))
         until, looks = math.inf, []
 
