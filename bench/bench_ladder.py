@@ -62,7 +62,7 @@ VARIANTS = ("the ladder", "walked every tick (no calm)", "monitor's update cut",
 
 
 def measure(duration: float, repeats: int) -> dict[str, list[float]]:
-    step = evasion_mod.surge_step_sonar
+    step, watch = evasion_mod.surge_step_sonar, Engine._watch_surge
     update_mode, update, situation = (Engine._update_mode, SurgeResponseMonitor.update,
                                       ladder_mod.Situation)
     acc = [0.0, 0]
@@ -102,6 +102,9 @@ def measure(duration: float, repeats: int) -> dict[str, list[float]]:
                                                if v == "monitor's update cut" else update)
                 evasion_mod.surge_step_sonar = ((lambda *a: 0) if v == "monitor's update cut"
                                                 else step)
+                # (a calm tick runs the engine's look itself, TICK_LOOKS)
+                Engine._watch_surge = ((lambda self, t, est: None)
+                                       if v == "monitor's look a no-op" else watch)
                 now["bare"] = v == "  and no Situation"
                 # (the walk's own floor: every tick walks, as the calm would skip it)
                 now["walk"] = v not in ("the ladder", "monitor's update cut",
@@ -111,7 +114,7 @@ def measure(duration: float, repeats: int) -> dict[str, list[float]]:
                 res[v].append(acc[0] / acc[1] * 1e6)
     finally:
         Engine._update_mode, SurgeResponseMonitor.update = update_mode, update
-        evasion_mod.surge_step_sonar = step
+        evasion_mod.surge_step_sonar, Engine._watch_surge = step, watch
         ladder_mod.Situation = situation
     return res
 
