@@ -13,10 +13,10 @@ child runs beside the loop only when a core is free: under other load the wall r
 the load, the loop-CPU ratio what recording costs the loop itself.
 
 ``--split`` adds a third run to each pair, recorded with the loop's hand-over left out (each
-batch dropped instead of pickled and written, every frame given a place: the child starts and
-then idles), so that what the loop pays for its own hooks (the tap, the items kept, the tick
-and fix records) shows apart from what it pays for the hand-over and for the child writing
-beside it.
+batch dropped instead of written into the ring and the pipe, every frame given a place: the
+child starts and then idles), so that what the loop pays for its own hooks (the tap, the
+items kept, the fix records) shows apart from what it pays for the hand-over and for the
+child writing beside it.
 
 ``--compare-tree DIR`` runs the pairs in fresh processes, one pair at a time, this tree's and
 DIR's (another checkout: its ``core`` and ``sim``, this script) alternated, so that both see
@@ -54,18 +54,24 @@ def messages(sc, seed: int, duration: float = 10.0) -> None:
     from mcap.writer import CompressionType, Writer
     from core.recording import schemas as S
     from core.recording.writer import item_messages, message_bytes
+    from core.recording.writer import McapRecorder
     items: list = []
-    put = P.ProcessRecorder._put
 
-    def keep(self, item):
-        items.append(item)
-        return put(self, item)
-    P.ProcessRecorder._put = keep
+    class Kept(McapRecorder):   # the writer thread's items: what the child rebuilds from the ring
+        png_images = False
+
+        def __init__(self, path, frame_every=1):
+            super().__init__(path, frame_every=frame_every, lossless=True)
+
+        def _put(self, item):
+            items.append(item)
+            return super()._put(item)
+    process_recorder, P.ProcessRecorder = P.ProcessRecorder, Kept
     try:
         run_scenario(sc, seed, duration, keep_series=False,
                      record=os.path.join(tempfile.mkdtemp(prefix="bench-record-"), "m.mcap"))
     finally:
-        P.ProcessRecorder._put = put
+        P.ProcessRecorder = process_recorder
     w = Writer(io.BytesIO(), chunk_size=8 << 20, compression=CompressionType.LZ4)
     w.start()
     chan: dict = {}
@@ -151,7 +157,8 @@ def main(argv: list[str] | None = None) -> int:
                 size = os.path.getsize(path)
             res[mode].append((wall, cpu, child))
             print(f"repeat {r} {mode:>5}: wall {wall:.3f} s, loop CPU {cpu:.3f} s"
-                  + (f", recorder process CPU {child:.3f} s" if mode != "off" else ""), flush=True)
+                  + (f", recorder process CPU {child:.3f} s, the loop waited for the ring's room "
+                     f"{getattr(made[-1], 'ring_waits', '-')} times" if mode != "off" else ""), flush=True)
     if args.split:
         hooks = [b[1] / a[1] for a, b in zip(res["off"], res["hooks"])]
         print(f"  loop CPU recorded without the hand-over / unrecorded, paired: median "
@@ -170,7 +177,7 @@ def _without_hand_over():
 
     def drop(self):
         self._handed = time.perf_counter()
-        self._batch = []
+        self._batch, self._pend, self._poll = [], [], None
     P.ProcessRecorder._hand_over = drop
     P.ProcessRecorder._frame_place = lambda self: True
 

@@ -27,9 +27,9 @@ def _strip(x):
     return x
 
 
-def _record(rec, seconds: float) -> None:
+def _record(rec, seconds: float, engine=Engine) -> None:
     sim, link, cfg = build(load_scenario("paper-calm"), 2)
-    eng = Engine(rec.tap(link), cfg, recorder=rec)
+    eng = engine(rec.tap(link), cfg, recorder=rec)
     rec.attach(eng, {"scenario": "paper-calm", "seed": 2})
     rec.write("header", 0.0, {"scenario": "paper-calm", "seed": 2})
     eng.command({"op": "arm"})
@@ -68,6 +68,58 @@ def test_the_process_recorder_writes_what_the_writer_thread_writes(tmp_path):
     assert st["failure"] is None and st["frames"] == 8 and st["frames_dropped"] == 0
     assert st["records_dropped"] == 0 and proc.child_cpu_s > 0.0
     assert not (tmp_path / "process.mcap.recording").exists()     # finished: no marker left
+
+
+def test_a_ring_smaller_than_the_run_makes_the_loop_wait_and_loses_nothing(tmp_path, monkeypatch):
+    """The ticks', polls' and frames' numbers go through a ring of 512 kB (some 2.5 s of the
+    run): the loop goes round it several times and waits for the child to read it; the file is
+    the writer thread's all the same, message for message."""
+    from core.recording import process as P
+    monkeypatch.setattr(P, "RING_BYTES", 512 << 10)
+    thread_rec = McapRecorder(tmp_path / "thread.mcap", lossless=True)
+    thread_rec.png_images = False
+    _record(thread_rec, 3.0)
+    proc = ProcessRecorder(tmp_path / "process.mcap")
+    heads = []
+    room = proc._room
+
+    def noted(need):
+        heads.append(proc._head)
+        return room(need)
+    monkeypatch.setattr(proc, "_room", noted)
+    _record(proc, 3.0)
+    assert max(heads) > P.RING_BYTES and proc.ring_waits > 0   # round it, and waited
+    thread, meta_t = _messages(tmp_path / "thread.mcap")
+    process, meta_p = _messages(tmp_path / "process.mcap")
+    assert [t for t, _ in process].count("/sonarservo/sonar/image") == 8
+    assert process == thread and meta_p == meta_t
+    assert proc.status()["records_dropped"] == 0 and proc.status()["frames_dropped"] == 0
+
+
+class _IntErrors(Engine):
+    """An engine whose tick errors hold an int now and then (``e_z`` 0 every 7th tick): a tick
+    the ring cannot hold as floats."""
+
+    def _control(self, est):
+        tau = super()._control(est)
+        self._n = getattr(self, "_n", 0) + 1
+        if self._n % 7 == 0:
+            self.errors = {**self.errors, "e_z": 0}
+        return tau
+
+
+def test_a_tick_the_ring_cannot_hold_as_numbers_goes_through_the_pipe_in_its_place(tmp_path):
+    """Ticks whose errors hold an int (JSON ``0``, not ``0.0``) are built in the loop and handed
+    over through the pipe, in their places among the ring's: the file is the writer thread's."""
+    thread_rec = McapRecorder(tmp_path / "thread.mcap", lossless=True)
+    thread_rec.png_images = False
+    _record(thread_rec, 2.0, _IntErrors)
+    _record(ProcessRecorder(tmp_path / "process.mcap"), 2.0, _IntErrors)
+    thread, _ = _messages(tmp_path / "thread.mcap")
+    process, _ = _messages(tmp_path / "process.mcap")
+    ticks = [m for t, m in process if t == "/sonarservo/tick"]
+    assert sum(1 for m in ticks if type(m["errors"]["e_z"]) is int) >= 10
+    assert process == thread
 
 
 def test_every_nth_frame_only_and_a_locked_file_refused(tmp_path):
@@ -154,6 +206,8 @@ def _plain(x):
         return (type(x), {f.name: _plain(getattr(x, f.name)) for f in dataclasses.fields(x)})
     if isinstance(x, np.ndarray):
         return ("array", x.dtype.str, x.shape, x.tobytes())
+    if type(x).__name__ == "_PixelsInRing":   # a frame whose pixels went into the ring
+        return (type(x), _plain(x.__reduce__()[1]))
     if isinstance(x, dict):
         return {k: _plain(v) for k, v in x.items()}
     if isinstance(x, (list, tuple)):
@@ -162,10 +216,11 @@ def _plain(x):
 
 
 def test_the_loops_pickler_gives_the_child_what_pickle_gives_it(tmp_path):
-    """Every item a recorded 2 s run of paper-calm hands over (samples of each sensor, sonar
-    frames with their images, ticks, fixes, the configuration and state, health rows)
-    unpickles from the loop's pickler exactly as from ``pickle.dumps``: same types, every
-    field and pixel; and the samples took the fields' reducer, not dataclasses' own."""
+    """Every item a recorded 2 s run of paper-calm hands over through the pipe (the polls with
+    a sonar frame, the frame's fields but its pixels (in the ring) and the samples beside it,
+    fixes, the configuration and state, health rows; the ticks and the other polls go through
+    the ring) unpickles from the loop's pickler exactly as from ``pickle.dumps``: same types,
+    every field; and the samples took the fields' reducer, not dataclasses' own."""
     import pickle
     from core import messages as M
     from core.recording import process as P
@@ -177,13 +232,12 @@ def test_the_loops_pickler_gives_the_child_what_pickle_gives_it(tmp_path):
             super()._put(item)
     _record(Keep(tmp_path / "kept.mcap"), 1.0)
     kinds = {it[0] for it in items}
-    assert {"poll", "tick", "rec", "config", "health"} <= kinds
+    assert {"poll", "rec", "config", "health"} <= kinds
     samples = {type(s) for it in items if it[0] == "poll" for s in it[3]}
-    assert {M.GyroSample, M.DvlSample, M.AttitudeSample, M.DepthSample, M.SonarFrame} <= samples
+    assert {M.GyroSample, P._PixelsInRing} <= samples
     for it in items:
         assert _plain(pickle.loads(P._dumps(it))) == _plain(pickle.loads(pickle.dumps(it)))
     assert P._LoopPickler._reducers[M.GyroSample] is not None
-    assert P._LoopPickler._reducers[M.SonarFrame] is not None
 
 
 def test_a_paused_loops_ticks_reach_the_disk_though_no_more_come(tmp_path):

@@ -42,6 +42,7 @@ from core.control import NominalModel, WallFollower
 from core.detect import WallDetector, WallFix, WallLine
 from core.fusion import ConsistencyMonitor, Estimate, WallEstimator
 from core.link import Link
+from core.recording.base import SAMPLE_DEVICES   # the tick record's samples' devices, in order
 from core.messages import (AttitudeSample, AutopilotState, AutopilotText, DepthSample, DeviceRefusal,
                            DvlSample, GyroSample, SonarBeam, SonarDetection, SonarFrame)
 from core.tuning import TuningJournal
@@ -76,9 +77,6 @@ __all__ = ["Engine", "CORNER", "DISARMED", "FAILSAFE", "IDENT", "IDENT_FROM", "L
            "SETPOINT_KEYS", "TOO_NEAR_HYSTERESIS_M", "WALL_END_ACTIONS", "WALL_END_HOLD_INSIDE_M",
            "WALL_END_HYSTERESIS_M", "EngineConfig"]
 
-
-#: the devices of the tick record's ``samples`` (its counts of each tick's samples), in order
-SAMPLE_DEVICES = ("dvl", "gyro", "attitude", "depth", "sonar")
 
 _perf_counter = time.perf_counter
 _isfinite = math.isfinite
@@ -314,7 +312,7 @@ class Engine(ModeLadder, ControlLaws, Perception, LostWall, Evasion, Ident, Watc
         if comp > stats.period_s:
             stats.overruns += 1
         if self.recorder is not None:
-            parts = (self.mode, self._samples_tick, est, list(tau_f), dict(self.errors))
+            parts = (self.mode, self._tick_samples, est, list(tau_f), dict(self.errors))
             self.recorder.write_tick(t, parts, self.tick_record)  # the recorder builds the record
         link = self.link   # (a command may have changed it)
         if link is not self._report_link:   # optional Link method: looked up once a link

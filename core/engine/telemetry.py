@@ -4,6 +4,7 @@ status a link reports, and the loop-timing statistics.
 from __future__ import annotations
 
 import math
+import operator
 from collections import deque
 from typing import Any
 
@@ -13,6 +14,9 @@ from core.detect import WallFix
 from core.fusion import Estimate
 from core.messages import WallStatus
 from core.jsonable import jsonable
+from core.recording.base import ESTIMATE_FIELDS, estimate_record, tick_record as _tick_record
+
+_estimate_fields = operator.attrgetter(*ESTIMATE_FIELDS)
 
 
 class Telemetry:
@@ -41,24 +45,11 @@ class Telemetry:
     @staticmethod
     def _estimate_dict(est: Estimate | None) -> dict | None:
         """The estimate JSON-safe (the tick record's and telemetry's ``estimate``): NaN and
-        infinities None. Written out, without a helper per field (this runs for every recorded
-        tick): ``u, v, w, r, phi, theta`` are the DVL's, the gyro's and the attitude's samples,
-        which the estimator's intake takes only finite (``WallEstimator.on_dvl``, ``on_gyro``,
-        ``on_attitude``; 0 without one), so they are not checked again here; the others are
-        NaN without a fix or a depth, and the fix's age and the variances infinite without a
-        fix."""
+        infinities None, by :func:`core.recording.base.estimate_record` (the rule's one home,
+        which the lockstep recorder's child rebuilds a tick's estimate with)."""
         if est is None:
             return None
-        x, psi, z, ydot = float(est.x), float(est.psi), float(est.z), float(est.ydot)
-        age, var_x, var_psi = float(est.fix_age_s), float(est.var_x), float(est.var_psi)
-        isfinite = _isfinite
-        return {"x": x if isfinite(x) else None, "psi": psi if isfinite(psi) else None,
-                "z": z if isfinite(z) else None, "ydot": ydot if isfinite(ydot) else None,
-                "u": float(est.u), "v": float(est.v), "w": float(est.w), "r": float(est.r),
-                "phi": float(est.phi), "theta": float(est.theta),
-                "fix_age_s": age if isfinite(age) else None,
-                "var_x": var_x if isfinite(var_x) else None,
-                "var_psi": var_psi if isfinite(var_psi) else None, "valid": bool(est.valid)}
+        return estimate_record(*_estimate_fields(est))
 
     @staticmethod
     def _fix_dict(fix: WallFix | None) -> dict | None:
@@ -77,10 +68,11 @@ class Telemetry:
                             "corner_s": _f(ln.corner_s)} for ln in fix.others]}
 
     @classmethod
-    def tick_record(cls, mode: str, samples: dict, est: Estimate | None, tau: list, errors: dict) -> dict:
-        """The recorder's ``tick`` record: mode, samples by device, estimate, tau (4,), errors."""
-        return {"mode": mode, "samples": samples, "estimate": cls._estimate_dict(est), "tau": tau,
-                "errors": errors}
+    def tick_record(cls, mode: str, samples: tuple, est: Estimate | None, tau: list, errors: dict) -> dict:
+        """The recorder's ``tick`` record (:func:`core.recording.base.tick_record`): mode, the
+        samples' counts by device (``samples``: in the order of ``SAMPLE_DEVICES``), estimate,
+        tau (4,), errors."""
+        return _tick_record(mode, samples, cls._estimate_dict(est), tau, errors)
 
     @classmethod
     def fix_record(cls, fix: WallFix) -> dict:

@@ -34,7 +34,7 @@ def open_recorder(path: str | Path, lossless: bool = False, frame_every: Any = N
     """The MCAP trial recorder (:class:`core.recording.writer.McapRecorder`) for ``path``.
     ``lossless``: it waits for room rather than drop a frame (lockstep runs: no deadline), and
     is written by a child process (:class:`core.recording.process.ProcessRecorder`: the same
-    file, the loop only pickles each tick's items).
+    file; the loop writes each tick's numbers into memory the child reads).
     ``frame_every``: keep every Nth sonar frame (``--record-frames``; 1 = all, the default,
     0 = none; :func:`core.validate.frame_every`).
 

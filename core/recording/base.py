@@ -3,9 +3,48 @@
 poll's sonar frames a recorder keeps."""
 from __future__ import annotations
 
+import math
 from typing import Any, Callable
 
 from core.messages import SonarFrame
+
+#: the devices of the tick record's ``samples`` (its counts of each tick's samples), in order
+SAMPLE_DEVICES = ("dvl", "gyro", "attitude", "depth", "sonar")
+#: the estimate's fields a tick record keeps, in its order (:class:`core.fusion.Estimate`'s names)
+ESTIMATE_FIELDS = ("x", "psi", "z", "ydot", "u", "v", "w", "r", "phi", "theta", "fix_age_s",
+                   "var_x", "var_psi", "valid")
+
+
+def estimate_record(x: float, psi: float, z: float, ydot: float, u: float, v: float, w: float,
+                    r: float, phi: float, theta: float, fix_age_s: float, var_x: float,
+                    var_psi: float, valid: bool) -> dict:
+    """An estimate's fields (``ESTIMATE_FIELDS``) JSON-safe: the tick record's and telemetry's
+    ``estimate`` (:meth:`core.engine.telemetry.Telemetry._estimate_dict`), the one home of the
+    rule: NaN and infinities None. ``u, v, w, r, phi, theta`` are the DVL's, the gyro's and the
+    attitude's samples, which the estimator's intake takes only finite
+    (``WallEstimator.on_dvl``, ``on_gyro``, ``on_attitude``; 0 without one), so they are not
+    checked again here; the others are NaN without a fix or a depth, and the fix's age and the
+    variances infinite without a fix. Also what the lockstep recorder's child rebuilds a tick's
+    estimate with from the numbers the loop wrote (:mod:`core.recording.process`)."""
+    x, psi, z, ydot = float(x), float(psi), float(z), float(ydot)
+    age, var_x, var_psi = float(fix_age_s), float(var_x), float(var_psi)
+    isfinite = math.isfinite
+    return {"x": x if isfinite(x) else None, "psi": psi if isfinite(psi) else None,
+            "z": z if isfinite(z) else None, "ydot": ydot if isfinite(ydot) else None,
+            "u": float(u), "v": float(v), "w": float(w), "r": float(r),
+            "phi": float(phi), "theta": float(theta),
+            "fix_age_s": age if isfinite(age) else None,
+            "var_x": var_x if isfinite(var_x) else None,
+            "var_psi": var_psi if isfinite(var_psi) else None, "valid": bool(valid)}
+
+
+def tick_record(mode: str, samples: tuple, estimate: dict | None, tau: list, errors: dict) -> dict:
+    """The recorder's ``tick`` record (:meth:`core.engine.telemetry.Telemetry.tick_record`, and
+    the lockstep recorder's child rebuilding it): mode, the tick's samples by device (``samples``:
+    their counts in the order of ``SAMPLE_DEVICES``), the estimate (:func:`estimate_record`, or
+    None), tau (4,), errors."""
+    return {"mode": mode, "samples": dict(zip(SAMPLE_DEVICES, samples)), "estimate": estimate,
+            "tau": tau, "errors": errors}
 
 
 class EngineRecorder:

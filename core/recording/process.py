@@ -1,37 +1,53 @@
-"""The MCAP recorder of a loop with no deadline, in a process of its own: the loop only pickles.
+"""The MCAP recorder of a loop with no deadline, in a process of its own: the loop only copies.
 
 A lockstep run (``sonarservo run --record``) has no idle time between its ticks, so the
 writer thread of :class:`core.recording.writer.McapRecorder` takes every microsecond it works
 (building the JSON messages, the mcap writer: Python holding the GIL) from the loop: a
 recorded run took twice as long. :class:`ProcessRecorder` keeps the loop's side of the
 recorder (the :class:`core.recording.EngineRecorder` interface, the link tap, every Nth frame,
-the frame places, the configuration records) and hands each tick's items, pickled in one
-piece at the end of the tick, through a pipe to a child process (``python -m
+the configuration records) and hands the items to a child process (``python -m
 core.recording.process``) in which an ordinary lossless :class:`McapRecorder` writes them:
-the same items in the same order, each with the wall time the loop handed it over, so the
-file is the one the thread would write (tests/test_recording_process.py compares them).
+the same items in the same order, so the file is the one the thread would write
+(tests/test_recording_process.py compares them).
 
-What the loop thread does: each item (the samples as polled, the tick's and the fix's records,
-built here by the engine's own class methods: a child that built them would import the engine,
-and with it numba and OpenCV, 0.45 s of its start-up) is kept with its wall time, and every
-``HAND_OVER_ITEMS`` items (about 25 ticks) or ``HAND_OVER_S`` they go in one pickle
-(:class:`_LoopPickler`: the samples' frozen dataclasses by their fields, without walking
-``dataclasses.fields`` per object) and one write to the pipe, widened to ``PIPE_BYTES`` so
-that a batch holding a sonar frame does not wait for the child to read it. The child writes
-each batch as it comes, in its one thread (:attr:`McapRecorder.threaded` False), and tells the
-parent back, through a second pipe, which frames it wrote (at most ``max_pending_frames``
-wait: the loop waits for a place, it never drops one) and its counters (``status``, the
-``recorder`` health row), at least every 0.25 s and at the close.
+Two ways to the child. **The ring**: memory both processes map (``RING_BYTES``, Linux's
+``memfd_create``), in which the loop writes each tick's numbers as float64 (its time, mode
+and the errors' keys as numbers of a small table of names, the samples' counts, the
+estimate's fields, tau, the errors, which of them are None) together with the numbers of the
+poll before it (each gyro, attitude, DVL and depth sample's fields, the classes as a name),
+and each sonar frame's pixels. No Python object is pickled for them: the child rebuilds the
+tick's record (:func:`core.recording.base.tick_record` and ``estimate_record``, the rules'
+one home, which the engine's own records use) and the samples (their classes' slots) from
+the numbers. The loop keeps a tick's values until ``HAND_OVER_TICKS`` ticks (or
+``HAND_OVER_S`` of wall time) have gathered and writes them then, in one go: done at each
+tick's end, among the tick's own code and values, the same writing cost the loop 4-5x as
+much. **The pipe**: everything else, rare (the journal's mode changes, alerts and commands,
+the configuration and state records, the fixes, the health rows, a poll with a frame (its
+fields; its pixels are in the ring) or with any other sample, the table's new names, a tick
+whose values are not all floats), pickled a batch at a time (:class:`_LoopPickler`: frozen
+dataclasses by their fields), each with the ring's head at which it came, so the child feeds
+it to the writer between the ring's records where it belongs. Every hand-over tells the child
+how far the ring is written (its head); the child writes back in the shared memory how far it
+has read (its tail); a ring with no room for the next record makes the loop wait for the
+child (it never drops), sized so that a 120 s run does not wait while the child writes at
+about half the loop's speed.
+
+The child writes each batch as it comes, in its one thread (:attr:`McapRecorder.threaded`
+False), and tells the parent back, through a second pipe, which frames it wrote and its
+counters (``status``, the ``recorder`` health row), at least every 0.25 s and at the close.
 
 The child holds the recording's lock and file: a parent that dies (or stops its run on a
 Ctrl-C, which the child ignores) leaves it reading the end of its pipe, and it then finishes
-the file (summary and footer) as a close would.
+the file (summary and footer) as a close would, with what it was told (the ticks since the
+last hand-over, at most ``HAND_OVER_S`` or ``HAND_OVER_TICKS``, are lost with the parent).
 """
 from __future__ import annotations
 
 import copyreg
 import dataclasses
+import inspect
 import io
+import mmap
 import operator
 import os
 import pickle
@@ -43,21 +59,109 @@ import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from core import messages as M
-from core.recording.base import EngineRecorder, FrameSelection
-from core.recording.writer import frame_count, frames_in
+from core.recording.base import (ESTIMATE_FIELDS, EngineRecorder, FrameSelection, estimate_record,
+                                 tick_record)
+from core.recording.writer import TapLink, frame_count, frames_in
 
 _LEN = struct.Struct("<Q")
+_perf_counter = time.perf_counter
+_ndarray, _contiguous = np.ndarray, np.ascontiguousarray
 #: the child reports its counters at least this often, s
 STATUS_S = 0.25
-#: the loop hands its items over in one pickle per this many (one per tick cost the loop the
-#: pickling of every class anew: 2x the loop's own cost of recording) ...
-HAND_OVER_ITEMS = 100
-#: ... or after this much wall time, s, whichever comes first (and before waiting for a frame's place)
+#: the loop writes its ticks' and polls' numbers into the ring this many ticks at a time (one
+#: tick's at its end cost the loop 4-5x what it costs in a loop of them: the code and the
+#: values cold, among the tick's own) and then tells the child how far it wrote ...
+HAND_OVER_TICKS = 50
+#: ... or after this much wall time, s, whichever comes first (and before any item for the
+#: pipe, a frame's wait for a place among them)
 HAND_OVER_S = 0.05
 #: the room asked for in the pipe to the child, bytes (Linux's default limit for a process
 #: without privileges, /proc/sys/fs/pipe-max-size): several batches with a frame each
 PIPE_BYTES = 1 << 20
+
+
+#: the ring's room for the ticks, the polls and the frames' pixels, bytes (a power of two): a
+#: tick and its poll take some 450 bytes, a 385 x 256 sonar frame 98.6 kB, 1 s of an image run
+#: 220 kB, so 8 MB hold 37 s of a run the child has not written yet. Not more: each page the
+#: loop writes first costs it a page fault (~4 us; 26 MB for 120 s would be 26 ms of the
+#: loop's CPU), and a page written again costs none
+RING_BYTES = 8 << 20
+#: bytes at the shared memory's start before the ring: the child's tail (int64, bytes read)
+_RING_AT = 64
+_Q = struct.Struct("<q")
+_CODE = struct.Struct("<d")
+#: a ring record's kind, its first float64
+_TICK, _POLL, _WRAP, _PIXELS = 1.0, 2.0, 3.0, 4.0
+#: a frame's pixels: code, their bytes' count; then the bytes (the frame itself, its other
+#: fields, goes in the pipe, naming where its pixels are: :class:`_PixelsInRing`)
+_PIXELS_HEAD = struct.Struct("<2d")
+#: a tick: code, t, mode, the errors' keys (names' numbers), the samples' counts (5), the
+#: estimate's presence and fields (1 + 14), tau (4), errors (4) and which of them are None (a
+#: bit each); then the poll before it, if no other item came between the two: its samples'
+#: classes (a name's number; -1: no poll here), t, armed, and each sample's fields
+_TICK_HEAD = struct.Struct("<36d")
+#: a poll alone (another item came between it and its tick): code, its samples' classes, t,
+#: armed, each sample's fields
+_POLL_HEAD = struct.Struct("<4d")
+#: the samples written into the ring by their fields (a poll with any other, a frame or a text,
+#: goes in the pipe as before): each field a float or a bool
+_RING_SAMPLES = (M.DvlSample, M.GyroSample, M.AttitudeSample, M.DepthSample)
+
+
+def _sample_layouts() -> dict:
+    """Per ring sample class: (its fields' getter, how many, which are bools)."""
+    out = {}
+    for cls in _RING_SAMPLES:
+        fs = dataclasses.fields(cls)
+        kinds = [f.type for f in fs]
+        if any(k not in ("float", "bool", float, bool) for k in kinds):
+            raise TypeError(f"{cls.__name__}: a ring sample's fields are floats and bools")
+        out[cls] = (operator.attrgetter(*(f.name for f in fs)), len(fs),
+                    tuple(k in ("bool", bool) for k in kinds))
+    return out
+
+
+_LAYOUTS = _sample_layouts()
+_estimate_fields = operator.attrgetter(*ESTIMATE_FIELDS)
+_NO_ESTIMATE = (0.0,) * (1 + len(ESTIMATE_FIELDS))
+_NO_POLL = (-1.0, 0.0, 0.0)
+_fields_of = operator.call if hasattr(operator, "call") else (lambda f, x: f(x))
+_chain = __import__("itertools").chain.from_iterable
+
+
+def _shared_ring(size: int) -> tuple[int, mmap.mmap]:
+    """A file of ``_RING_AT + size`` bytes in memory (Linux's ``memfd_create``; elsewhere an
+    unnamed temporary file), its descriptor (for the child) and the loop's mapping of it."""
+    memfd = getattr(os, "memfd_create", None)
+    if memfd is not None:
+        fd = memfd("sonarservo-recorder-ring", getattr(os, "MFD_CLOEXEC", 0))
+    else:   # pragma: no cover - not Linux
+        import tempfile
+        fd = os.dup(tempfile.TemporaryFile().fileno())
+    os.ftruncate(fd, _RING_AT + size)
+    return fd, mmap.mmap(fd, _RING_AT + size)
+
+
+class _PixelsInRing:
+    """A sonar frame handed over through the pipe without its pixels, which are in the ring at
+    byte ``at``: the frame's class and its fields' values (the image None), the image's shape
+    and dtype; the child puts them together again (:meth:`_RingReader.frame`)."""
+
+    __slots__ = ("at", "cls", "state", "index", "shape", "dtype")
+
+    def __init__(self, at: int, cls: type, state: tuple, index: int, shape: tuple, dtype: str) -> None:
+        self.at, self.cls, self.state, self.index, self.shape, self.dtype = at, cls, state, index, shape, dtype
+
+    def __reduce__(self) -> tuple:
+        return _PixelsInRing, (self.at, self.cls, self.state, self.index, self.shape, self.dtype)
+
+
+_FRAME_FIELDS = tuple(f.name for f in dataclasses.fields(M.SonarFrame))
+_frame_state = operator.attrgetter(*_FRAME_FIELDS)
+_IMAGE_AT = _FRAME_FIELDS.index("image")
 
 
 #: the state getter dataclasses gives a frozen class with slots (None: another Python's)
@@ -189,7 +293,8 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
     frame_every : int
         Record every Nth sonar frame (1 = all, 0 = none).
     max_pending_frames : int
-        Frames handed over and not yet written, at most; the loop waits for a place.
+        The child's writer's bound (its own queue); the frames the loop hands over and the
+        child has not written are bounded by the ring's room, for which the loop waits.
     flush_s : float
         Longest wall time between the child's chunk flushes, s.
 
@@ -215,24 +320,39 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
         # the lock taken here (a file another process writes, or one left unfinished, is
         # refused now, before the run) and handed to the child, which holds it from then on
         lock = RecordingLock(self.path)
+        ring_fd = -1
         try:
             _probe(self.path)
+            # the ticks' and polls' numbers go through memory the child maps (module docstring)
+            ring_fd, self._ring = _shared_ring(RING_BYTES)
             root = str(Path(__file__).resolve().parents[2])
             env = dict(os.environ)
             env["PYTHONPATH"] = os.pathsep.join([root, *([env["PYTHONPATH"]] if env.get("PYTHONPATH") else [])])
             # not waited for: the child's start-up (its imports) runs beside the loop's first ticks
             self._proc = subprocess.Popen(
                 [sys.executable, "-m", "core.recording.process"], stdin=subprocess.PIPE,
-                stdout=subprocess.PIPE, env=env, cwd=root, pass_fds=(lock._fd,))
+                stdout=subprocess.PIPE, env=env, cwd=root, pass_fds=(lock._fd, ring_fd))
         except BaseException:
             lock.release(finished=True)
+            if ring_fd >= 0:
+                os.close(ring_fd)
             raise
         self._out = self._proc.stdin.fileno()
         _widen(self._out)
         _send(self._out, (self.path, self.frame_every, self.max_pending_frames,
-                          FLUSH_S if flush_s is None else float(flush_s), lock._fd))
+                          FLUSH_S if flush_s is None else float(flush_s), lock._fd, ring_fd, RING_BYTES))
         os.close(lock._fd)          # the child's copy holds the lock
         lock._fd = None
+        os.close(ring_fd)           # (the mapping stays)
+        self._head = 0              # bytes written into the ring (its offset: modulo RING_BYTES)
+        self._told = 0              # ... and told to the child
+        self._limit = RING_BYTES    # the head may reach this without reading the child's tail
+        self._names: dict = {}      # a mode, the samples' or the errors' keys -> its number
+        self.ring_waits = 0         # times the loop waited for the child to read the ring
+        self._sigs: dict = {}       # a poll's sample classes -> how the ring holds them (None: it does not)
+        self._poll: tuple | None = None   # the tick's poll, written with the tick's record
+        self._pend: list = []       # ticks (and polls) to write into the ring, in order
+        self._stopped = False       # no more items to hand over: closed, or the recording stopped
         self._batch: list = []
         self._handed = time.perf_counter()
         self._cond = threading.Condition()
@@ -265,18 +385,22 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
                 with self._cond:
                     self._status = {**self._status, "failure": f"recording stopped: {msg[1]}",
                                     "error": msg[1]}
+                    self._stopped = True
                 continue
             kind, freed, status, detail, flushed_ago = msg
             with self._cond:
                 self._pending_frames -= freed
                 self._status, self._detail = status, detail
                 self._flushed = time.monotonic() - flushed_ago
+                if status.get("failure") is not None:
+                    self._stopped = True
                 self._cond.notify_all()
         with self._cond:   # the child is gone: nothing waits on it any more
             self._pending_frames = 0
             if self._status.get("failure") is None and not self._closed:
                 self._status = {**self._status, "failure": f"recording stopped: the recorder process "
                                                             f"exited writing {self.path}"}
+            self._stopped = True
             self._cond.notify_all()
 
     @property
@@ -285,32 +409,82 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
 
     # ------------------------------------------------------------------ loop thread
     def _put(self, item: tuple) -> None:
-        if self._closed or self.failure is not None:
+        """``item`` for the pipe, in its place among the ring's records (the ring's head now;
+        a poll kept for its tick's record written first)."""
+        if self._pend or self._poll is not None:
+            self._write_ring()
+        if self._stopped or self.failure is not None:
             self._dropped_loop += 1
             return
-        self._batch.append((time.time_ns(), item))
+        self._batch.append((self._head, time.time_ns(), item))
 
     def _hand_over(self) -> None:
-        """The items since the last hand-over, in one pickle, to the child."""
-        self._handed = time.perf_counter()
-        if not self._batch:
+        """The ring's head and the pipe's items since the last hand-over, in one pickle, to the
+        child."""
+        if self._pend or self._poll is not None:
+            self._write_ring()
+        self._handed = _perf_counter()
+        if not self._batch and self._head == self._told:
             return
         batch, self._batch = self._batch, []
+        head, self._told = self._head, self._head
         try:
-            _send(self._out, ("items", batch))
+            _send(self._out, ("items", head, batch))
         except (BrokenPipeError, OSError):
             self._dropped_loop += len(batch)
         except (pickle.PicklingError, TypeError, AttributeError):
             # a record built by a function pickle cannot name (a test's engine): built here
-            for ns, item in batch:
+            for pos, ns, item in batch:
                 if item[0] == "tick":
                     item = ("rec", "tick", item[1], item[3](*item[2]))
                 elif item[0] == "fix":
                     item = ("rec", "fix", item[1].t, item[2](item[1]))
                 try:
-                    _send(self._out, ("items", [(ns, item)]))
+                    _send(self._out, ("items", pos, [(pos, ns, item)]))
                 except Exception:  # noqa: BLE001 - what cannot be sent is counted, never raised
                     self._dropped_loop += 1
+            try:
+                _send(self._out, ("items", head, []))
+            except OSError:
+                pass
+
+    def _name(self, obj: Any) -> float:
+        """The number of a mode or a tuple of keys in the ring, told to the child (through the
+        pipe, in its place) the first time."""
+        n = self._names[obj] = float(len(self._names))
+        self._batch.append((self._head, 0, ("name", n, obj)))
+        return n
+
+    def _room(self, need: int) -> int:
+        """Where in the shared memory a record of ``need`` bytes goes (it is written there, then
+        :attr:`_head` moved past it), or -1: the recording stopped. A record is never split:
+        one that would run past the ring's end starts at its start (a wrap mark before). Waits
+        while the child has not read far enough (the ring full: it never drops)."""
+        head = self._head
+        off = head & (RING_BYTES - 1)
+        skip = RING_BYTES - off if off + need > RING_BYTES else 0
+        if head + skip + need > self._limit:
+            self._limit = _Q.unpack_from(self._ring, 0)[0] + RING_BYTES
+            if head + skip + need > self._limit and not self._wait_room(head + skip + need):
+                return -1
+        if skip:
+            _CODE.pack_into(self._ring, _RING_AT + off, _WRAP)
+            self._head = head + skip
+            return _RING_AT
+        return _RING_AT + off
+
+    def _wait_room(self, end: int) -> bool:
+        """Waits until the child has read the ring up to ``end - RING_BYTES`` (False: the
+        recording stopped or the child is gone first)."""
+        self.ring_waits += 1
+        self._hand_over()    # what it has to read
+        while True:
+            if self._stopped or not self._reader.is_alive():
+                return False
+            time.sleep(0.0005)
+            self._limit = _Q.unpack_from(self._ring, 0)[0] + RING_BYTES
+            if end <= self._limit:
+                return True
 
     def write(self, kind: str, t: float, payload: dict | None = None) -> None:
         """An engine record; an applied command that changes the configuration also records
@@ -323,39 +497,167 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
         if kind in ("header", "summary"):
             self._hand_over()
 
+    def _signature(self, classes: tuple) -> tuple | None:
+        """A poll's sample classes (in order) as the ring holds them: (the name's number, the
+        fields' getters, the Struct of the fields, their count); None if one is not a ring
+        sample (the poll goes through the pipe)."""
+        try:
+            lay = [_LAYOUTS[c] for c in classes]
+        except KeyError:
+            sig = self._sigs[classes] = None
+            return None
+        n = sum(k for _, k, _ in lay)
+        sig = self._sigs[classes] = (self._name(classes), tuple(g for g, _, _ in lay),
+                                     struct.Struct(f"<{4 + n}d"), struct.Struct(f"<{36 + n}d"), 8 * n)
+        return sig
+
+    def inputs(self, t: float, samples: list, armed: bool) -> None:
+        """One poll's samples, as received (the tap calls it): a poll of gyro, attitude, DVL and
+        depth samples only (nearly every poll) kept, its numbers written into the ring with its
+        tick's (:meth:`write_tick`); any other through the pipe, with every Nth frame, each once
+        it has a place (the loop waits for the child: a run with no deadline drops nothing)."""
+        if self._stopped:
+            self._frames_dropped += frame_count(samples)
+            self._dropped_loop += 1
+            return
+        classes = tuple(map(type, samples))
+        sig = self._sigs.get(classes, 0)
+        if sig == 0:
+            sig = self._signature(classes)
+        if sig is None:
+            keep, _, skipped = self.kept_frames(samples)
+            if self._pend or self._poll is not None:
+                self._write_ring()   # what came before, before the pixels
+            keep = tuple(self._pixels_in_ring(s) if type(s) is M.SonarFrame else s for s in keep)
+            self._put(("poll", t, bool(armed), keep, 0, skipped))
+            return
+        if self._poll is not None:   # a poll with no tick after it: alone
+            self._pend.append((self._poll,))
+        self._poll = (sig, t, 1.0 if armed else 0.0, tuple(samples))
+
     def write_tick(self, t: float, parts: tuple, to_record: Any) -> None:
-        """The tick's record, built here (the child then needs no engine: module docstring);
-        the items handed over every ``HAND_OVER_ITEMS`` items or ``HAND_OVER_S`` of wall time,
-        whichever comes first."""
-        now = time.perf_counter()
-        self._tick_end = now
-        self._put(("tick", t, (to_record(*parts),), _built))
-        if len(self._batch) >= HAND_OVER_ITEMS or now - self._handed >= HAND_OVER_S:
+        """The tick (and its poll) kept; every ``HAND_OVER_TICKS`` ticks or ``HAND_OVER_S`` of
+        wall time their numbers written into the ring (:meth:`_write_ring`) and the child told."""
+        if self._stopped:
+            self._poll = None
+            self._dropped_loop += 1
+            return
+        pend = self._pend
+        pend.append((t, parts, to_record, self._poll))
+        self._poll = None
+        if len(pend) >= HAND_OVER_TICKS or _perf_counter() - self._handed >= HAND_OVER_S:
             self._hand_over()
+
+    def _write_ring(self) -> None:
+        """The ticks and polls kept, in order, into the ring: a tick's numbers with its poll's
+        in one record (the child rebuilds the tick's record with
+        :func:`core.recording.base.tick_record`, the samples by their classes); a tick the ring
+        cannot hold as numbers (a value neither float nor None among the errors, a layout
+        other than the engine's), or a poll with a field that is no number, built here and
+        handed over through the pipe in its place. Written a batch at a time, so that this
+        runs warm (module docstring)."""
+        pend, self._pend = self._pend, []
+        if self._poll is not None:
+            pend.append((self._poll,))
+            self._poll = None
+        names, ring, batch = self._names, self._ring, self._batch
+        for entry in pend:
+            if self._stopped:
+                self._dropped_loop += 1
+                continue
+            if len(entry) == 1:
+                (num, getters, row, _, nbytes), pt, armed, samples = entry[0]
+                off = self._room(32 + nbytes)
+                if off < 0:
+                    self._dropped_loop += 1
+                    continue
+                try:
+                    row.pack_into(ring, off, _POLL, num, pt, armed,
+                                  *_chain(map(_fields_of, getters, samples)))
+                except (TypeError, struct.error):   # a field that is no number: as any other poll
+                    batch.append((self._head, 0, ("poll", pt, armed != 0.0, samples, 0, 0)))
+                    continue
+                self._head += 32 + nbytes
+                continue
+            t, parts, to_record, poll = entry
+            try:
+                mode, counts, est, tau, errors = parts
+                ev = tuple(errors.values())
+                e0, e1, e2, e3 = ev
+                if type(e0) is float and type(e1) is float and type(e2) is float and type(e3) is float:
+                    none = 0.0
+                else:
+                    none = 0
+                    for i, v in enumerate(ev):
+                        if v is None:
+                            none |= 1 << i
+                        elif type(v) is not float:
+                            raise TypeError(v)
+                    ev = tuple(0.0 if v is None else v for v in ev)
+                    none = float(none)
+                m = names.get(mode)
+                if m is None:
+                    m = self._name(mode)
+                ekeys = tuple(errors)
+                ek = names.get(ekeys)
+                if ek is None:
+                    ek = self._name(ekeys)
+                e = (1.0, *_estimate_fields(est)) if est is not None else _NO_ESTIMATE
+                if poll is None:
+                    off = self._room(288)
+                    if off < 0:
+                        self._dropped_loop += 1
+                        continue
+                    _TICK_HEAD.pack_into(ring, off, _TICK, t, m, ek, *counts, *e, *tau, *ev, none,
+                                         *_NO_POLL)
+                    self._head += 288
+                else:
+                    (num, getters, _, row, nbytes), pt, armed, samples = poll
+                    off = self._room(288 + nbytes)
+                    if off < 0:
+                        self._dropped_loop += 2
+                        continue
+                    row.pack_into(ring, off, _TICK, t, m, ek, *counts, *e, *tau, *ev, none,
+                                  num, pt, armed, *_chain(map(_fields_of, getters, samples)))
+                    self._head += 288 + nbytes
+            except (TypeError, ValueError, AttributeError, struct.error):
+                if poll is not None:   # its poll first, alone (or through the pipe)
+                    rest, cur = self._pend, self._poll
+                    self._pend, self._poll = [(poll,)], None
+                    self._write_ring()
+                    self._pend, self._poll = rest, cur
+                batch.append((self._head, 0, ("tick", t, (to_record(*parts),), _built)))
 
     def write_fix(self, fix: Any, to_record: Any) -> None:
         """A wall fix (frozen): its record, built here, as the writer would build it."""
         self._put(("rec", "fix", fix.t, to_record(fix)))
 
-    def inputs(self, t: float, samples: list, armed: bool) -> None:
-        """One poll's samples, as received (the tap calls it): every Nth frame, each once it
-        has a place (the loop waits for the child: a run with no deadline drops nothing)."""
-        if self.failure is not None:
-            self._frames_dropped += frame_count(samples)
-            self._dropped_loop += 1
-            return
-        keep, _, skipped = self.kept_frames(samples)
-        self._put(("poll", t, bool(armed), keep, 0, skipped))
-
     def _frame_place(self) -> bool:
-        """Waits for the child to free a place (what waits in the batch handed over first, so
-        that it can)."""
-        self._hand_over()
+        """A place for a frame, at once: its pixels go into the ring, whose room is what bounds
+        the frames handed over and not yet written (the loop waits for room there)."""
         with self._cond:
-            while self._pending_frames >= self.max_pending_frames and self._reader.is_alive():
-                self._cond.wait(0.5)
             self._pending_frames += 1
         return True
+
+    def _pixels_in_ring(self, frame: M.SonarFrame) -> Any:
+        """``frame`` with its pixels written into the ring (the frame as it is, pixels and all,
+        if they are no array or larger than a quarter of the ring: the pipe takes it)."""
+        image = frame.image
+        if type(image) is not _ndarray or image.nbytes > RING_BYTES // 4 or self._stopped:
+            return frame
+        image = _contiguous(image)
+        n = image.nbytes
+        need = _PIXELS_HEAD.size + ((n + 7) & ~7)
+        off = self._room(need)
+        if off < 0:
+            return frame
+        _PIXELS_HEAD.pack_into(self._ring, off, _PIXELS, n)
+        self._ring[off + _PIXELS_HEAD.size:off + _PIXELS_HEAD.size + n] = image.data.cast("B")
+        at = self._head
+        self._head += need
+        state = list(_frame_state(frame))
+        state[_IMAGE_AT] = None
+        return _PixelsInRing(at, type(frame), tuple(state), _IMAGE_AT, image.shape, image.dtype.str)
 
     def health(self, t: float, health: dict) -> None:
         """The link health, recorded when a flag (stale, connected, detail) changes."""
@@ -366,8 +668,7 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
 
     def tap(self, link: Any) -> Any:
         """``link`` with everything the engine polls from it recorded (give the engine this)."""
-        from core.recording.writer import TapLink
-        return TapLink(link, self)
+        return _Tap(link, self)
 
     def attach(self, engine: Any, source: dict | None = None) -> None:
         """Record the engine's whole configuration now (and after every applied change) and
@@ -425,7 +726,7 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
         if self._closed:
             return
         self._hand_over()
-        self._closed = True
+        self._closed = self._stopped = True
         try:
             _send(self._out, ("close",))
             self._proc.stdin.close()
@@ -439,12 +740,59 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
         except ChildProcessError:
             self._proc.wait()
         self._reader.join()
+        self._ring.close()
 
     def __enter__(self) -> "ProcessRecorder":
         return self
 
     def __exit__(self, *exc: Any) -> None:
         self.close()
+
+
+class _Tap(TapLink):
+    """The lockstep recorder's link tap: everything but the polls and the health is the link's
+    own, looked up once (its methods, ``now`` among them: no clock note as a tick begins, the
+    writer thread's pacing, which a child has no use for; ``armed`` through a C getter); a
+    poll's time is the engine's (``Engine.t``, the link's ``now()`` of that tick)."""
+
+    armed = property(operator.attrgetter("_link.armed"))
+
+    def __init__(self, link: Any, recorder: "ProcessRecorder") -> None:
+        super().__init__(link, recorder)
+        self.now = link.now
+
+    def __getattr__(self, name: str) -> Any:
+        value = getattr(self._link, name)
+        if inspect.ismethod(value) and value.__self__ is self._link:
+            self.__dict__[name] = value   # a method of the link: the next look-up finds it here
+        return value
+
+    def _time(self) -> float:
+        eng = self._rec._engine
+        return eng.t if eng is not None else self._link.now()
+
+    def poll(self) -> list:
+        link = self._link
+        samples = link.poll()
+        rec = self._rec
+        sig = rec._sigs.get(tuple(map(type, samples)))
+        if sig is not None and not rec._stopped:   # nearly every poll: kept for its tick's record
+            if rec._poll is not None:
+                rec._pend.append((rec._poll,))
+            eng = rec._engine
+            rec._poll = (sig, eng.t if eng is not None else link.now(), 1.0 if link.armed else 0.0,
+                         tuple(samples))
+            return samples
+        rec.inputs(self._time(), samples, link.armed)
+        return samples
+
+    def health(self) -> dict:
+        h = self._link.health()
+        self._rec.health(self._time(), h)
+        out = dict(h)
+        row = self._rec.link_health()
+        out[row.name] = row
+        return out
 
 
 # ---------------------------------------------------------------------- the child process
@@ -459,13 +807,14 @@ def _child() -> int:
     # the pipe unbuffered: what select says is there is all there is (no read-ahead hidden in
     # a buffer), so the wait below for the next batch can time out to close a chunk
     fin, out = sys.stdin.buffer.raw, sys.stdout.buffer.fileno()
-    path, frame_every, max_frames, flush_s, lock_fd = _recv(fin)
+    path, frame_every, max_frames, flush_s, lock_fd, *shared = _recv(fin)
     try:
         rec = _ChildRecorder(path, frame_every=frame_every, max_pending_frames=max_frames,
                              flush_s=flush_s, lossless=True, lock=RecordingLock.adopt(path, lock_fd))
     except Exception as exc:  # noqa: BLE001 - the parent raises it as ValueError
         _send(out, ("error", str(exc)))
         return 1
+    ring = _RingReader(rec, *shared) if shared else None
     rec._report_fd = out
     try:
         _send(out, ("ready",))
@@ -485,8 +834,18 @@ def _child() -> int:
             if rec._anchor is None:
                 rec._anchor = msg[1]
             continue
-        for ns, item in msg[1]:
-            rec.feed(ns, item)
+        _, head, batch = msg
+        for pos, ns, item in batch:   # each in its place among the ring's records
+            if ring is not None:
+                ring.read(pos)
+            if item[0] == "name":
+                ring.names[int(item[1])] = item[2]
+            else:
+                if item[0] == "poll" and ring is not None:
+                    item = ring.frames(item)
+                rec.feed(ns, item)
+        if ring is not None:
+            ring.read(head)
         rec._after_batch()   # a chunk closed every flush_s, the status row, the rate
         rec.report()
     rec.close()
@@ -568,6 +927,97 @@ class _ChildRecorder(_McapRecorder):
                 self._report_fd = None   # the parent is gone: write on, report nothing
 
 
+class _RingReader:
+    """The child's side of the ring: the ticks' and polls' records read up to the head the loop
+    told, each rebuilt as the item the loop would have handed over through the pipe (the tick's
+    record by :func:`core.recording.base.tick_record` and ``estimate_record``, the samples by
+    their classes' own slots) and fed to the recorder in order; how far it has read (the tail)
+    written back for the loop."""
+
+    def __init__(self, rec: "_ChildRecorder", fd: int, size: int) -> None:
+        self.rec, self.size = rec, int(size)
+        self.mm = mmap.mmap(fd, _RING_AT + self.size)
+        os.close(fd)
+        self.tail = 0
+        self.names: dict[int, Any] = {}
+        self._sigs: dict[int, tuple] = {}
+        self.pixels: dict[int, np.ndarray] = {}   # a frame's pixels read, by where they were
+
+    def frames(self, item: tuple) -> tuple:
+        """A poll handed over through the pipe with its frames whole again (their pixels, read
+        from the ring before it: :class:`_PixelsInRing`)."""
+        samples = item[3]
+        if not any(type(s) is _PixelsInRing for s in samples):
+            return item
+        out = []
+        for s in samples:
+            if type(s) is _PixelsInRing:
+                state = list(s.state)
+                state[s.index] = self.pixels.pop(s.at).view(np.dtype(s.dtype)).reshape(s.shape)
+                frame = copyreg.__newobj__(s.cls)
+                frame.__setstate__(tuple(state))
+                s = frame
+            out.append(s)
+        return (*item[:3], tuple(out), *item[4:])
+
+    def _samples(self, sig: int, at: int) -> tuple:
+        """The samples of a poll whose classes are the name ``sig``, their fields at ``at``."""
+        got = self._sigs.get(sig)
+        if got is None:
+            lay = [(M.slot_maker(c), _LAYOUTS[c][1], _LAYOUTS[c][2]) for c in self.names[sig]]
+            got = self._sigs[sig] = (struct.Struct(f"<{sum(k for _, k, _ in lay)}d"), lay)
+        row, lay = got
+        vals = row.unpack_from(self.mm, at)
+        out, i = [], 0
+        for make, k, bools in lay:
+            v = vals[i:i + k]
+            i += k
+            if True in bools:
+                v = [bool(x) if b else x for x, b in zip(v, bools)]
+            out.append(make(*v))
+        return tuple(out)
+
+    def read(self, upto: int) -> None:
+        """Every record before byte ``upto`` (a head the loop told) fed to the recorder."""
+        mm, mask, tail, feed, names = self.mm, self.size - 1, self.tail, self.rec.feed, self.names
+        while tail < upto:
+            off = _RING_AT + (tail & mask)
+            code = _CODE.unpack_from(mm, off)[0]
+            if code == _TICK:
+                v = _TICK_HEAD.unpack_from(mm, off)
+                sig = int(v[33])
+                if sig >= 0:
+                    samples = self._samples(sig, off + _TICK_HEAD.size)
+                    feed(None, ("poll", v[34], v[35] != 0.0, samples, 0, 0))
+                    tail += _TICK_HEAD.size + 8 * sum(k for _, k, _ in self._sigs[sig][1])
+                else:
+                    tail += _TICK_HEAD.size
+                est = estimate_record(*v[10:24]) if v[9] else None
+                ev = v[28:32]
+                none = int(v[32])
+                if none:
+                    ev = [None if none >> i & 1 else e for i, e in enumerate(ev)]
+                rec = tick_record(names[int(v[2])], tuple(map(int, v[4:9])), est, list(v[24:28]),
+                                  dict(zip(names[int(v[3])], ev)))
+                feed(None, ("tick", v[1], (rec,), _built))
+            elif code == _POLL:
+                _, sig, t, armed = _POLL_HEAD.unpack_from(mm, off)
+                samples = self._samples(int(sig), off + _POLL_HEAD.size)
+                tail += _POLL_HEAD.size + 8 * sum(k for _, k, _ in self._sigs[int(sig)][1])
+                feed(None, ("poll", t, armed != 0.0, samples, 0, 0))
+            elif code == _PIXELS:   # a frame's, kept for the frame that comes through the pipe
+                n = int(_PIXELS_HEAD.unpack_from(mm, off)[1])
+                at = off + _PIXELS_HEAD.size
+                self.pixels[tail] = np.frombuffer(mm, np.uint8, n, at).copy()
+                tail += _PIXELS_HEAD.size + ((n + 7) & ~7)
+            elif code == _WRAP:
+                tail += self.size - (tail & mask)
+            else:
+                raise ValueError(f"the recorder's ring: a record of kind {code!r} at byte {tail}")
+        self.tail = tail
+        _Q.pack_into(mm, 0, tail)
+
+
 class _EngineTime:
     """The core time of the latest item, as the child knows the engine (its status messages)."""
 
@@ -575,4 +1025,7 @@ class _EngineTime:
 
 
 if __name__ == "__main__":
-    raise SystemExit(_child())
+    # the module's own code, not this ``__main__`` copy of it: what the parent pickles names
+    # core.recording.process's classes (a frame's pixels in the ring, :class:`_PixelsInRing`)
+    from core.recording.process import _child as _main
+    raise SystemExit(_main())
