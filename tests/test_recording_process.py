@@ -96,6 +96,24 @@ def test_a_ring_smaller_than_the_run_makes_the_loop_wait_and_loses_nothing(tmp_p
     assert proc.status()["records_dropped"] == 0 and proc.status()["frames_dropped"] == 0
 
 
+def test_a_poll_too_long_for_the_ring_goes_through_the_pipe_whole(tmp_path, monkeypatch):
+    """A poll of 20 000 gyro samples (640 kB of numbers, more than the whole 512 kB ring, for
+    which the loop would wait for ever) is handed over through the pipe instead: every sample
+    recorded, in order."""
+    from core import messages as M
+    from core.recording import process as P
+    monkeypatch.setattr(P, "RING_BYTES", 512 << 10)
+    rec = ProcessRecorder(tmp_path / "long.mcap")
+    rec.inputs(0.5, [M.GyroSample(0.5 + 1e-4 * i, 0.01 * i) for i in range(20_000)], True)
+    rec.inputs(0.52, [M.GyroSample(0.52, -0.25)], True)   # and one the ring holds, after it
+    rec.close()
+    r = read_recording(tmp_path / "long.mcap")
+    gyro = r.topic("/sonarservo/in/gyro")
+    assert [m.data["r"] for m in gyro] == [0.01 * i for i in range(20_000)] + [-0.25]
+    assert [m.data["n"] for m in r.topic("/sonarservo/in/poll")] == [20_000, 1]
+    assert rec.status()["records_dropped"] == 0
+
+
 class _IntErrors(Engine):
     """An engine whose tick errors hold an int now and then (``e_z`` 0 every 7th tick): a tick
     the ring cannot hold as floats."""

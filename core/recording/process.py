@@ -459,7 +459,10 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
         """Where in the shared memory a record of ``need`` bytes goes (it is written there, then
         :attr:`_head` moved past it), or -1: the recording stopped. A record is never split:
         one that would run past the ring's end starts at its start (a wrap mark before). Waits
-        while the child has not read far enough (the ring full: it never drops)."""
+        while the child has not read far enough (the ring full: it never drops). ValueError for
+        a record larger than a quarter of the ring (it goes through the pipe)."""
+        if need > RING_BYTES // 4:
+            raise ValueError(f"a record of {need} bytes for a ring of {RING_BYTES}")
         head = self._head
         off = head & (RING_BYTES - 1)
         skip = RING_BYTES - off if off + need > RING_BYTES else 0
@@ -567,14 +570,14 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
                 continue
             if len(entry) == 1:
                 (num, getters, row, _, nbytes), pt, armed, samples = entry[0]
-                off = self._room(32 + nbytes)
-                if off < 0:
-                    self._dropped_loop += 1
-                    continue
                 try:
+                    off = self._room(32 + nbytes)
+                    if off < 0:
+                        self._dropped_loop += 1
+                        continue
                     row.pack_into(ring, off, _POLL, num, pt, armed,
                                   *_chain(map(_fields_of, getters, samples)))
-                except (TypeError, struct.error):   # a field that is no number: as any other poll
+                except (TypeError, ValueError, struct.error):   # no number, or too long: the pipe
                     batch.append((self._head, 0, ("poll", pt, armed != 0.0, samples, 0, 0)))
                     continue
                 self._head += 32 + nbytes
@@ -643,7 +646,7 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
         """``frame`` with its pixels written into the ring (the frame as it is, pixels and all,
         if they are no array or larger than a quarter of the ring: the pipe takes it)."""
         image = frame.image
-        if type(image) is not _ndarray or image.nbytes > RING_BYTES // 4 or self._stopped:
+        if type(image) is not _ndarray or image.nbytes > RING_BYTES // 4 - 64 or self._stopped:
             return frame
         image = _contiguous(image)
         n = image.nbytes
