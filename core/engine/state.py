@@ -80,6 +80,10 @@ NOT_STATE: dict[str, dict[str, tuple[str, str]]] = {
         "recorder": (CONFIG, "wiring"),
         "_walk_of": (DERIVED, "the tick's ladder of each mode flown, built from the mode table "
                               "at its first tick in it (core.engine.ladder)"),
+        "_calm_plan_of": (DERIVED, "the names of what each mode's walk judges, for its calm "
+                                   "(core.engine.ladder, built with _walk_of)"),
+        "_calm": (DERIVED, "what a quiet tick checks instead of the walk, built after a walk "
+                           "that took no row (core.engine.machine.Calm); None: the next walks"),
         "scan_planner": (CONFIG, "ScanPlanner: EngineConfig.scan and the look-ahead, no state"),
         "sweep_trace": (EPHEMERAL, "display: the last beams for the console's sweep (telemetry)"),
         "_wall_clock": (CONFIG, "wiring: the wall clock for loop timing"),
@@ -92,18 +96,31 @@ NOT_STATE: dict[str, dict[str, tuple[str, str]]] = {
         "_report_link": (CONFIG, "wiring: the link whose optional report was looked up"),
         "_report_to": (CONFIG, "wiring: that link's report method, or None"),
         "_report_error": (EPHEMERAL, "the last failure of the link's report (display)"),
+        "_journal_t": (EPHEMERAL, "within a tick only: its time for the law to take it into "
+                                  "the tuning journal (NaN between ticks)"),
+        "_thrust_on": (EPHEMERAL, "within a tick only: whether its thrust is sent, judged "
+                                  "before its law"),
+        "_journal_taken": (EPHEMERAL, "within a tick only: its law took it into the tuning "
+                                      "journal"),
     },
     "follower": {
         "lever_arm": (CONFIG, "EngineConfig.lever_arm"),
         "_model": (CONFIG, "EngineConfig.model"),
         "approach_speed_mps": (CONFIG, "EngineConfig.approach_speed_mps"),
         "_k": (DERIVED, "the gains in force as the compiled laws take them, kept by identity"),
+        "_work": (DERIVED, "_I, _fi and _sat in one array (those three are its views), and "
+                           "the last tick's raw thrust and integral force (the engine's state "
+                           "holds them)"),
+        "_tau_raw": (DERIVED, "a view of _work: the last tick's raw thrust"),
+        "_f_I": (DERIVED, "a view of _work: the last tick's integral force"),
     },
     "fusion": {
         "lever_arm": (CONFIG, "EngineConfig.lever_arm"),
     },
     "detector": {
         "_compare_fits": (CONFIG, "whether the alternative fits run: display only"),
+        "ahead": (CONFIG, "wiring: where a replay's frames' first half of detection comes "
+                          "from (tools.replay_ahead), None otherwise"),
     },
     "detector._gate": {},
     "consistency": {
@@ -129,6 +146,8 @@ NOT_STATE: dict[str, dict[str, tuple[str, str]]] = {
         "_record": (CONFIG, "wiring: the engine's recorder"),
         "_objs": (DERIVED, "the setpoint and gains last seen, by identity: compared by value "
                            "when they differ"),
+        "law_segment": (DERIVED, "_objs and the open segment's figures, for the control law's "
+                                 "compiled call to take a tick into (None after a restore)"),
     },
 }
 
