@@ -57,6 +57,8 @@ CASES = [
      "sonarservo campaign: --jobs: 0 is less than 1; expected an integer >= 1"),
     ("sim.experiments.campaign", ["paper-calm", "--runs", "2"], ["--worst", "-1"],
      "sonarservo campaign: --worst: -1 is negative; expected an integer >= 0"),
+    ("tools.replay", ["x.mcap"], ["--jobs", "3"],
+     "sonarservo replay: --jobs: 3 is more than 2; expected an integer in [1, 2]"),
     ("tools.calibrate", ["x.mcap"], ["--standoff", "0"],
      "sonarservo calibrate: --standoff: 0 is out of bounds (0, 120] m"),
     ("sim.experiments.sweep", ["paper-calm"], ["--lhs", "0"],

@@ -726,7 +726,7 @@ def main(argv: list[str] | None = None, closed_loop: Any = None) -> int:
     """``sonarservo replay``; ``closed_loop(path, overrides) -> report`` runs ``--closed-loop``
     (:func:`tools.closed_loop.closed_loop`, passed in by :mod:`sonarservo.cli`: it imports this
     module, so this one does not import it back)."""
-    from core.validate import OptionParser
+    from core.validate import OptionParser, option
     ap = OptionParser(prog="sonarservo replay", description=__doc__.split("\n\n")[0])
     ap.add_argument("recording", help="an MCAP recording (--record X.mcap)")
     ap.add_argument("--closed-loop", action="store_true",
@@ -738,7 +738,7 @@ def main(argv: list[str] | None = None, closed_loop: Any = None) -> int:
     ap.add_argument("--json", metavar="PATH|-", help="the report as JSON ('-' = stdout)")
     ap.add_argument("--csv", metavar="PATH", help="recorded and replayed per tick as CSV")
     ap.add_argument("--plot", metavar="PATH.png", help="recorded against replayed as a PNG")
-    ap.add_argument("--jobs", type=int, choices=(1, 2), default=None,
+    ap.add_argument("--jobs", type=option(int, 1, 2), default=None, metavar="1|2",
                     help="2: the first half of each frame's detection run ahead in a second "
                          "process (tools/replay_ahead.py), 1: all in one; default 2 with two "
                          "cores (the same report either way)")
