@@ -260,42 +260,34 @@ class ModeLadder:
         if plan is None:   # (the walks' cache dropped without it: none until rebuilt)
             return None
         calm = Calm(CALM_KEY(self))
-        until, looks = math.inf, []
+        untils, looks = [math.inf], []
 
-        def rule(name: str) -> float | None:
+        def quiet_until(name: str) -> bool:
+            """The rule of ``name`` says until when it stays quiet (kept in ``untils``):
+            True; it has no rule or its rule cannot say: False."""
             fn = QUIET.get(name)
-            return None if fn is None else fn(self, s, calm)
+            u = None if fn is None else fn(self, s, calm)
+            if u is None:
+                return False
+            untils.append(u)
+            return True
 
         for look, needs, blocks, holds in plan:
             if look:
                 if look in TICK_LOOKS:
                     looks.append((look, getattr(self, TICK_LOOKS[look])))
-                else:
-                    u = rule(look)
-                    if u is None:
-                        return None
-                    until = min(until, u)
-            if needs:
-                u = rule(needs)
-                if u is not None:
-                    until = min(until, u)
-                    continue
-            for row_needs, row_guards in blocks:
-                if row_needs:
-                    u = rule(row_needs)
-                    if u is not None:
-                        until = min(until, u)
-                        continue
-                for name in row_guards:
-                    u = rule(name)
-                    if u is None:
-                        return None
-                    until = min(until, u)
-            if holds:
-                u = rule(holds)
-                if u is None:
+                elif not quiet_until(look):
                     return None
-                until = min(until, u)
+            if needs and quiet_until(needs):   # the stage's rows and holds ruled out with it
+                continue
+            for row_needs, row_guards in blocks:
+                if row_needs and quiet_until(row_needs):   # the block's rows ruled out with it
+                    continue
+                if not all(quiet_until(name) for name in row_guards):
+                    return None
+            if holds and not quiet_until(holds):
+                return None
+        until = min(untils)
         if calm.broken or not until > s.t:
             return None
         calm.until, calm.looks = until, tuple(looks)
