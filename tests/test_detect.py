@@ -635,7 +635,8 @@ def test_compiled_beam_ranges_and_ends_seen_equal_their_numpy_reference():
 def test_construction_loads_no_kernel_and_warm_loads_every_one_leaving_the_state_alone():
     """In a fresh process (kernels are per process): a WallDetector built loads none of the
     image path's compiled kernels nor OpenCV (a fix-level run never needs them); ``warm()``, which
-    a real-time loop calls before its first tick, loads every one, and the detector's RANSAC
+    a real-time loop calls before its first tick, loads every one, each in the one specialization
+    a frame calls (a frame of another fan loads none after it), and the detector's RANSAC
     generators and last fix are as before, so its first frame's fix is the same as without."""
     import json
     import os
@@ -654,19 +655,36 @@ def test_construction_loads_no_kernel_and_warm_loads_every_one_leaving_the_state
         det = WallDetector()
         before = (kernels(True), 'cv2' in sys.modules, det.state()['_rng'])
         det.warm()
+        def loaded():
+            return {k: len(d.overloads) for m in (e, f, s) for k, d in vars(m).items()
+                    if isinstance(d, Dispatcher) and d.overloads}
+        warm_loads = loaded()
+        import numpy as np
+        from core.messages import SonarFrame
+        bearings = np.radians(np.linspace(-65.0, 65.0, 256))    # a paper-like fan, not warm's
+        image = np.zeros((500, bearings.size), np.uint8)
+        rows = (6.0 / np.cos(bearings) / 0.04).astype(int)
+        for k in range(4):
+            image[np.minimum(rows + k, 499), np.arange(bearings.size)] = 255
+        WallDetector().detect(SonarFrame(0.0, image, bearings, 0.0, 0.04, source="test"))
         print(json.dumps([before[0], before[1], kernels(True), kernels(False), 'cv2' in sys.modules,
-                          det.state()['_rng'] == before[2], det.last_accepted is None]))
+                          det.state()['_rng'] == before[2], det.last_accepted is None,
+                          warm_loads, loaded()]))
     """
     env = dict(os.environ, PYTHONPATH=str(root))
     out = subprocess.run([sys.executable, "-c", code], cwd=root, env=env, capture_output=True,
                          text=True, timeout=120)
-    built, cv2_built, warmed, every, cv2_warm, same_rng, no_fix = json.loads(out.stdout.strip().splitlines()[-1])
+    (built, cv2_built, warmed, every, cv2_warm, same_rng, no_fix, warm_loads,
+     after_frame) = json.loads(out.stdout.strip().splitlines()[-1])
     assert built == [] and not cv2_built
     # compiled into their only callers, never dispatched on their own: _tls (into _ransac),
     # _search and _points (into _returns), core.blas's gemv (into _extent_and_ends_nb)
     inner = ("_tls", "_search", "_points", "gemv")
     assert warmed == [k for k in every if k not in inner] and len(warmed) == 6 and cv2_warm
     assert same_rng and no_fix
+    # one specialization each (~10 ms CPU a load), the one a frame calls: a frame of another
+    # fan and size loads none
+    assert set(warm_loads.values()) == {1} and after_frame == warm_loads
     warm_det, cold = WallDetector(), WallDetector()
     warm_det.warm()
     for seed in (1, 2):   # the first frame and the next: RANSAC's generators draw the same

@@ -230,10 +230,14 @@ def _first_crossings(range_major: np.ndarray, cfg: DetectorConfig, c0: int = 0,
 
 def _warm_search(cfg: DetectorConfig) -> None:
     """Compile, or load from numba's cache, the search (one kernel for every config) and
-    its points (:meth:`core.detect.detector.WallDetector.warm`)."""
-    d = beam_directions(np.zeros(2))             # the layout first_returns passes
+    its points (:meth:`core.detect.detector.WallDetector.warm`), with the types
+    :func:`first_returns` passes: the beams' cosines and sines are columns of
+    :func:`beam_directions`' (n_beams, 2) array, strided (numba's layout 'A'; a one-beam
+    slice would be contiguous, 'C', a second specialization that no frame of two or more
+    beams calls)."""
+    d = beam_directions(np.zeros(2))
     kr, kb = _kernels(cfg)
-    _returns(np.zeros((2, 1), np.uint8), 0, 1, kr, kb, 1.0, d[:1, 0], d[:1, 1], 0, 0.0, 1.0)
+    _returns(np.zeros((2, 2), np.uint8), 0, 2, kr, kb, 1.0, d[:, 0], d[:, 1], 0, 0.0, 1.0)
 
 
 def first_returns(frame: SonarFrame, cfg: DetectorConfig) -> np.ndarray:
