@@ -40,10 +40,12 @@ def test_vehicle_that_diverges_within_its_bounds_fails_the_run_in_one_line(tmp_p
     assert len(err) == 1 and err[0].startswith("sonarservo run: the simulated vehicle diverged (")
 
 
-def _run_in_a_fresh_process(tmp_path, args, imported):
+def _run_in_a_fresh_process(tmp_path, args, imported, kernels=False):
     """``sonarservo run paper-calm --no-defaults ARGS --json M`` in a fresh process: its exit
     code, its summary and the sorted modules ``m`` it imported for which the expression
-    ``imported`` (of ``m``) holds."""
+    ``imported`` (of ``m``) holds; with ``kernels``, also the number of specializations
+    loaded (from numba's cache) by then of each compiled kernel of ``core`` and ``sim``, by
+    ``module.name``."""
     import json
     import os
     import subprocess
@@ -54,10 +56,19 @@ def _run_in_a_fresh_process(tmp_path, args, imported):
     code = ("import sys, json, sonarservo.cli as c\n"
             f"rc = c.main(['run', 'paper-calm', '--no-defaults', *{list(args)!r}, '--json', {str(summary)!r}])\n"
             f"print(json.dumps([rc, sorted(m for m in sys.modules if {imported})]))\n")
+    if kernels:
+        code += ("print(json.dumps({m + '.' + k: len(d.overloads) for m in list(sys.modules)\n"
+                 "                  if m.split('.')[0] in ('core', 'sim')\n"
+                 "                  for k, d in vars(sys.modules[m]).items()\n"
+                 "                  if type(d).__name__ == 'CPUDispatcher' and d.overloads}))\n")
     env = dict(os.environ, PYTHONPATH=str(root))
     out = subprocess.run([sys.executable, "-c", code], cwd=root, env=env, capture_output=True,
                          text=True, timeout=120)
-    rc, seen = json.loads(out.stdout.strip().splitlines()[-1])
+    lines = out.stdout.strip().splitlines()
+    if kernels:
+        rc, seen = json.loads(lines[-2])
+        return rc, json.loads(summary.read_text()), seen, json.loads(lines[-1])
+    rc, seen = json.loads(lines[-1])
     return rc, json.loads(summary.read_text()), seen
 
 
@@ -97,3 +108,24 @@ def test_a_fix_fidelity_run_does_not_import_the_image_sonar_renderer(tmp_path):
     image_path = {"sim.sonar.renderer", "sim.sonar.geometry", "sim.sonar.quantise"}
     assert "sim.sonar.fixlevel" in seen["fix"] and not image_path & set(seen["fix"])
     assert image_path <= set(seen["image"])
+
+
+def test_a_run_loads_each_compiled_kernel_it_calls_in_one_specialization(tmp_path):
+    """``sonarservo run paper-calm`` in a fresh process, at fix and at image fidelity (its
+    frames rendered and detected, the detector warmed before the first tick): every compiled
+    kernel of core and sim it loaded, it loaded in one specialization only (each load from
+    numba's cache ~3-20 ms CPU; the detector's warm-up once loaded the first-return search a
+    second time, in a one-beam layout no frame calls). A fix run loads none of the image
+    path's (renderer, search, fits, extent)."""
+    loaded = {}
+    for fidelity in ("fix", "image"):
+        rc, m, _, loaded[fidelity] = _run_in_a_fresh_process(
+            tmp_path, ['--duration', '0.6', '--fidelity', fidelity], "False", kernels=True)
+        assert rc == 0 and m["fidelity"] == fidelity
+        assert loaded[fidelity] and set(loaded[fidelity].values()) == {1}, loaded[fidelity]
+    image_path = ("sim.sonar.renderer.", "core.detect.search.", "core.detect.fits.",
+                  "core.detect.extent.")
+    assert not [k for k in loaded["fix"] if k.startswith(image_path)]
+    assert {"sim.sonar.renderer._ping_nb", "core.detect.search._returns",
+            "core.detect.fits._ransac"} <= set(loaded["image"])
+    assert {"core.control.control_tick", "core.fusion.dead_reckoning_tick"} <= set(loaded["fix"])
