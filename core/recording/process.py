@@ -47,6 +47,7 @@ import copyreg
 import dataclasses
 import inspect
 import io
+import math
 import mmap
 import operator
 import os
@@ -65,6 +66,7 @@ from core import messages as M
 from core.recording.base import (ESTIMATE_FIELDS, EngineRecorder, FrameSelection, estimate_record,
                                  tick_record)
 from core.recording.writer import TapLink, frame_count, frames_in
+from core.recording.build import tick_bytes as build_tick_bytes
 
 _LEN = struct.Struct("<Q")
 _perf_counter = time.perf_counter
@@ -106,6 +108,10 @@ _TICK_HEAD = struct.Struct("<36d")
 #: a poll alone (another item came between it and its tick): code, its samples' classes, t,
 #: armed, each sample's fields
 _POLL_HEAD = struct.Struct("<4d")
+#: the marks of a tick's message template (``_RingReader._tick_template``): a float's and a
+#: count's, each text found nowhere else in a tick's message
+_TICK_F, _TICK_N = 1.2345678901234567e-301, 7777777777777777777
+_isfinite = math.isfinite
 #: the samples written into the ring by their fields (a poll with any other, a frame or a text,
 #: goes in the pipe as before): each field a float or a bool
 _RING_SAMPLES = (M.DvlSample, M.GyroSample, M.AttitudeSample, M.DepthSample)
@@ -264,9 +270,10 @@ def _recv(fh) -> Any:
     return None if data is None else pickle.loads(data)
 
 
-def _built(record: dict) -> dict:
+def _built(record: dict | bytes) -> dict | bytes:
     """A tick's record built in the loop's process, as the child's writer takes it (a
-    ``to_record`` the child calls without importing the engine)."""
+    ``to_record`` the child calls without importing the engine); or the tick's message
+    already encoded, from the ring (``_RingReader._tick_bytes``)."""
     return record
 
 
@@ -944,6 +951,7 @@ class _RingReader:
         self.tail = 0
         self.names: dict[int, Any] = {}
         self._sigs: dict[int, tuple] = {}
+        self._ticks: dict[tuple, str | None] = {}   # a tick's message template, by its key
         self.pixels: dict[int, np.ndarray] = {}   # a frame's pixels read, by where they were
 
     def frames(self, item: tuple) -> tuple:
@@ -980,9 +988,63 @@ class _RingReader:
             out.append(make(*v))
         return tuple(out)
 
+    def _tick_record(self, v: tuple) -> dict:
+        """The tick record of a ring's tick row ``v`` (``_TICK_HEAD``'s values), by
+        :func:`core.recording.base.tick_record` and ``estimate_record``."""
+        est = estimate_record(*v[10:24]) if v[9] else None
+        ev = v[28:32]
+        none = int(v[32])
+        if none:
+            ev = [None if none >> i & 1 else e for i, e in enumerate(ev)]
+        return tick_record(self.names[int(v[2])], tuple(map(int, v[4:9])), est, list(v[24:28]),
+                           dict(zip(self.names[int(v[3])], ev)))
+
+    def _tick_template(self, key: tuple) -> str | None:
+        """The ``sonarservo.Tick`` message's text of the ticks whose mode, errors' keys, estimate
+        (present, valid) and errors that are None are ``key``, a ``%`` format of the row's
+        numbers in the order the text holds them (t, the 5 counts, the estimate's 13 floats,
+        tau, the errors not None): :func:`core.recording.build.tick_bytes` of
+        :meth:`_tick_record` of a row holding marks, each mark's text made a ``%r`` (a float,
+        as the encoder writes it: ``float.__repr__``) or ``%d`` (a count). None where the
+        marks' text cannot be told from the rest (the slow way then: :meth:`_tick_bytes`)."""
+        m, ek, has_est, valid, none = key
+        row = [0.0] * 33
+        row[1:4] = [_TICK_F, m, ek]
+        row[4:9] = [_TICK_N] * 5
+        row[9] = 1.0 if has_est else 0.0
+        row[10:23] = [_TICK_F] * 13
+        row[23] = valid
+        row[24:32] = [_TICK_F] * 8
+        row[32] = float(none)
+        f_text, n_text = repr(_TICK_F), repr(_TICK_N)
+        text = build_tick_bytes(_TICK_F, self._tick_record(tuple(row))).decode()
+        n_f = 1 + (13 if has_est else 0) + 4 + 4 - bin(none).count("1")
+        if text.count(f_text) != n_f or text.count(n_text) != 5:
+            return None
+        return text.replace("%", "%%").replace(f_text, "%r").replace(n_text, "%d")
+
+    def _tick_bytes(self, v: tuple) -> bytes:
+        """The ``sonarservo.Tick`` message of a ring's tick row ``v``: the same bytes as
+        :func:`core.recording.build.tick_bytes` of its record (:meth:`_tick_record`), written
+        into its template (:meth:`_tick_template`) without the record's dicts where every
+        number in it is finite (their sum is); else from the record, as before."""
+        none = int(v[32])
+        key = (v[2], v[3], v[9] != 0.0, v[23] != 0.0 if v[9] else False, none)
+        text = self._ticks.get(key, False)
+        if text is False:
+            text = self._ticks[key] = self._tick_template(key)
+        if text is not None:
+            ev = v[28:32]
+            if none:
+                ev = tuple(e for i, e in enumerate(ev) if not none >> i & 1)
+            vals = (v[1], *v[4:9], *v[10:23], *v[24:28], *ev) if v[9] else (v[1], *v[4:9], *v[24:28], *ev)
+            if _isfinite(sum(vals)):   # a NaN or an infinity anywhere makes the sum one
+                return (text % vals).encode()
+        return build_tick_bytes(v[1], self._tick_record(v))
+
     def read(self, upto: int) -> None:
         """Every record before byte ``upto`` (a head the loop told) fed to the recorder."""
-        mm, mask, tail, feed, names = self.mm, self.size - 1, self.tail, self.rec.feed, self.names
+        mm, mask, tail, feed = self.mm, self.size - 1, self.tail, self.rec.feed
         while tail < upto:
             off = _RING_AT + (tail & mask)
             code = _CODE.unpack_from(mm, off)[0]
@@ -995,14 +1057,7 @@ class _RingReader:
                     tail += _TICK_HEAD.size + 8 * sum(k for _, k, _ in self._sigs[sig][1])
                 else:
                     tail += _TICK_HEAD.size
-                est = estimate_record(*v[10:24]) if v[9] else None
-                ev = v[28:32]
-                none = int(v[32])
-                if none:
-                    ev = [None if none >> i & 1 else e for i, e in enumerate(ev)]
-                rec = tick_record(names[int(v[2])], tuple(map(int, v[4:9])), est, list(v[24:28]),
-                                  dict(zip(names[int(v[3])], ev)))
-                feed(None, ("tick", v[1], (rec,), _built))
+                feed(None, ("tick", v[1], (self._tick_bytes(v),), _built))
             elif code == _POLL:
                 _, sig, t, armed = _POLL_HEAD.unpack_from(mm, off)
                 samples = self._samples(int(sig), off + _POLL_HEAD.size)

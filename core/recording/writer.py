@@ -759,7 +759,8 @@ def item_messages(item: tuple, log_ns: Any, pause: Any = _nothing, want: Any = _
     elif what == "tick":
         _, t, parts, to_record = item
         if want(S.TICK_TOPIC):
-            yield S.TICK_TOPIC, S.TICK_SCHEMA, t, X.tick_bytes(t, to_record(*parts)), None
+            rec = to_record(*parts)   # the record, or its message encoded (the lockstep child's)
+            yield S.TICK_TOPIC, S.TICK_SCHEMA, t, rec if rec.__class__ is bytes else X.tick_bytes(t, rec), None
     elif what == "fix":
         _, fix, to_record = item
         if want(S.FIX_TOPIC) or want(S.SCENE_TOPIC):
