@@ -83,3 +83,46 @@ def test_a_name_holding_a_marks_text_is_written_from_its_record():
             v = _row(rnd, mode=mode, keys=keys, finite=True)
             assert r._tick_bytes(v) == _expected(v)
     assert set(r._ticks.values()) == {None}
+
+
+def _poll_row(rnd: random.Random, classes: tuple, finite: bool) -> tuple[list, list]:
+    """A poll's samples of ``classes`` with random fields, and their row of numbers."""
+    import dataclasses
+    pool = [0.0, -0.0, 2.5e-3, 1e-310, 3.0e300, -7.0] + ([math.nan, math.inf] if not finite else [])
+    samples, row = [], []
+    for cls in classes:
+        vals = []
+        for f in dataclasses.fields(cls):
+            if f.type in ("bool", bool):
+                vals.append(rnd.random() < 0.7)
+            else:
+                vals.append(rnd.choice(pool) if rnd.random() < 0.3 else rnd.uniform(-40.0, 40.0))
+        samples.append(cls(*vals))
+        row += [float(v) for v in vals]
+    return samples, row
+
+
+def test_a_polls_messages_from_its_row_are_those_of_its_samples():
+    """Polls of the ring's sample classes (DVL, gyro, attitude, depth; finite fields and not,
+    bools both ways, armed and not): the messages the child writes from the row, topic, schema,
+    time and bytes, are ``item_messages``' of the poll with its samples."""
+    import struct
+    from core import messages as M
+    from core.recording.writer import item_messages
+    r = _reader()
+    r._sigs, r._polls, r._bool_at = {}, {}, {}
+    sigs = {10: (M.DvlSample, M.GyroSample, M.AttitudeSample, M.DepthSample),
+            11: (M.GyroSample, M.GyroSample), 12: (M.DepthSample,)}
+    r.names.update(sigs)
+    rnd, encoded = random.Random(11), 0
+    for i in range(1500):
+        sig = (10, 11, 12)[i % 3]
+        samples, row = _poll_row(rnd, sigs[sig], finite=i % 5 != 0)
+        r.mm = struct.pack(f"<{len(row)}d", *row)
+        t, armed = rnd.uniform(0.0, 300.0), rnd.random() < 0.5
+        item = r._poll_item(sig, 0, t, armed)
+        encoded += item[0] == "encoded"
+        want = list(item_messages(("poll", t, armed, tuple(samples), 0, 0), lambda t: 0))
+        got = list(item_messages(item, lambda t: 0))
+        assert [(*m[:2], repr(m[2]), *m[3:]) for m in got] == [(*m[:2], repr(m[2]), *m[3:]) for m in want]
+    assert 1000 <= encoded < 1500   # the finite ones written from templates, the rest as before

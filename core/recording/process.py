@@ -66,7 +66,9 @@ from core import messages as M
 from core.recording.base import (ESTIMATE_FIELDS, EngineRecorder, FrameSelection, estimate_record,
                                  tick_record)
 from core.recording.writer import TapLink, frame_count, frames_in
-from core.recording.build import tick_bytes as build_tick_bytes
+from core.recording import schemas as S
+from core.recording.build import poll_bytes as build_poll_bytes, tick_bytes as build_tick_bytes
+from core.recording.codec import sample_bytes
 
 _LEN = struct.Struct("<Q")
 _perf_counter = time.perf_counter
@@ -892,7 +894,7 @@ class _ChildRecorder(_McapRecorder):
 
     def feed(self, ns: int, item: tuple) -> None:
         """One item the parent's loop handed over at wall time ``ns``."""
-        if item[0] == "rec" or item[0] == "tick" or item[0] == "poll":
+        if item[0] == "rec" or item[0] == "tick" or item[0] == "poll" or item[0] == "encoded":
             t = item[2] if item[0] == "rec" else item[1]
             if isinstance(t, float):
                 self.engine_t.t = t
@@ -952,6 +954,8 @@ class _RingReader:
         self.names: dict[int, Any] = {}
         self._sigs: dict[int, tuple] = {}
         self._ticks: dict[tuple, str | None] = {}   # a tick's message template, by its key
+        self._polls: dict[tuple, tuple | None] = {}   # a poll's messages' templates, by its key
+        self._bool_at: dict[int, tuple] = {}
         self.pixels: dict[int, np.ndarray] = {}   # a frame's pixels read, by where they were
 
     def frames(self, item: tuple) -> tuple:
@@ -1042,6 +1046,69 @@ class _RingReader:
                 return (text % vals).encode()
         return build_tick_bytes(v[1], self._tick_record(v))
 
+    def _poll_template(self, sig: int, armed: bool, bools: tuple) -> tuple | None:
+        """The messages of a poll whose samples' classes are the name ``sig``, ``armed``, its
+        samples' bool fields ``bools``: the poll's text (a ``%r`` for its t) and each
+        sample's topic, schema, text (a ``%r`` for each float field) and where its t and its
+        floats are among the row's numbers. From :func:`core.recording.build.poll_bytes`
+        and :func:`core.recording.codec.sample_bytes` of samples holding a mark for each
+        float, as ``item_messages`` writes them; None where a mark's text cannot be told from
+        the rest, or a class has no topic (the samples then, as before)."""
+        f_text = repr(_TICK_F)
+        poll = build_poll_bytes(_TICK_F, armed, len(self.names[sig]), 0, 0).decode()
+        if poll.count(f_text) != 1:
+            return None
+        out, i, b = [], 0, iter(bools)
+        for cls in self.names[sig]:
+            make, k, is_bool = M.slot_maker(cls), _LAYOUTS[cls][1], _LAYOUTS[cls][2]
+            name = cls.__name__
+            if name not in S.SAMPLE_TOPICS:
+                return None
+            marks = [next(b) if bb else _TICK_F for bb in is_bool]
+            text = sample_bytes(make(*marks)).decode()
+            floats = [i + j for j, bb in enumerate(is_bool) if not bb]
+            names = [f.name for f in dataclasses.fields(cls)]
+            if text.count(f_text) != len(floats) or "t" not in names or is_bool[names.index("t")]:
+                return None
+            out.append((f"{S.INPUT}/{S.SAMPLE_TOPICS[name]}", S.SAMPLE_SCHEMAS[name],
+                        text.replace("%", "%%").replace(f_text, "%r"), i + names.index("t"),
+                        operator.itemgetter(*floats, -1)))   # (-1: at least two, a tuple)
+            i += k
+        return poll.replace("%", "%%").replace(f_text, "%r"), out
+
+    def _poll_item(self, sig: int, at: int, t: float, armed: bool) -> tuple:
+        """The item of a poll in the ring (samples' classes the name ``sig``, their fields at
+        ``at``): its messages already encoded (``("encoded", t, messages)``, the same bytes as
+        ``item_messages`` of the poll: :meth:`_poll_template`) where all of its numbers are
+        finite; else the poll with its samples (:meth:`_samples`), as before."""
+        got = self._sigs.get(sig)
+        if got is None:
+            self._samples(sig, at)
+            got = self._sigs[sig]
+        row, lay = got
+        vals = row.unpack_from(self.mm, at)
+        if _isfinite(sum(vals) + t):   # a NaN or an infinity anywhere makes the sum one
+            key = (sig, armed, *[vals[i] != 0.0 for i in self._bools(sig)])
+            spec = self._polls.get(key, False)
+            if spec is False:
+                spec = self._polls[key] = self._poll_template(sig, armed, key[2:])
+            if spec is not None:
+                poll, samples = spec
+                vals = (*vals, 0.0)
+                msgs = [(S.POLL_TOPIC, S.POLL_SCHEMA, t, (poll % t).encode(), None)]
+                msgs += [(topic, schema, vals[ti], (text % get(vals)[:-1]).encode(), None)
+                         for topic, schema, text, ti, get in samples]
+                return ("encoded", t, msgs)
+        return ("poll", t, armed, self._samples(sig, at), 0, 0)
+
+    def _bools(self, sig: int) -> tuple:
+        """Where the bool fields of the poll's samples are among its row's numbers."""
+        got = self._bool_at.get(sig)
+        if got is None:
+            flags = [bb for cls in self.names[sig] for bb in _LAYOUTS[cls][2]]
+            got = self._bool_at[sig] = tuple(i for i, bb in enumerate(flags) if bb)
+        return got
+
     def read(self, upto: int) -> None:
         """Every record before byte ``upto`` (a head the loop told) fed to the recorder."""
         mm, mask, tail, feed = self.mm, self.size - 1, self.tail, self.rec.feed
@@ -1052,17 +1119,16 @@ class _RingReader:
                 v = _TICK_HEAD.unpack_from(mm, off)
                 sig = int(v[33])
                 if sig >= 0:
-                    samples = self._samples(sig, off + _TICK_HEAD.size)
-                    feed(None, ("poll", v[34], v[35] != 0.0, samples, 0, 0))
+                    feed(None, self._poll_item(sig, off + _TICK_HEAD.size, v[34], v[35] != 0.0))
                     tail += _TICK_HEAD.size + 8 * sum(k for _, k, _ in self._sigs[sig][1])
                 else:
                     tail += _TICK_HEAD.size
                 feed(None, ("tick", v[1], (self._tick_bytes(v),), _built))
             elif code == _POLL:
                 _, sig, t, armed = _POLL_HEAD.unpack_from(mm, off)
-                samples = self._samples(int(sig), off + _POLL_HEAD.size)
+                item = self._poll_item(int(sig), off + _POLL_HEAD.size, t, armed != 0.0)
                 tail += _POLL_HEAD.size + 8 * sum(k for _, k, _ in self._sigs[int(sig)][1])
-                feed(None, ("poll", t, armed != 0.0, samples, 0, 0))
+                feed(None, item)
             elif code == _PIXELS:   # a frame's, kept for the frame that comes through the pipe
                 n = int(_PIXELS_HEAD.unpack_from(mm, off)[1])
                 at = off + _PIXELS_HEAD.size

@@ -702,7 +702,10 @@ def item_messages(item: tuple, log_ns: Any, pause: Any = _nothing, want: Any = _
         What the loop queued: ``("poll", t, armed, samples, dropped, skipped)``,
         ``("health", t, health)``, ``("tick", t, parts, to_record)``, ``("fix", fix,
         to_record)``, ``("config", t, payload)``, ``("state", t, payload)`` or ``("rec", kind, t, payload)`` (header and
-        summary records are metadata, not messages: none is yielded).
+        summary records are metadata, not messages: none is yielded); ``("encoded", t,
+        messages)``: messages built already, as this yields them (the lockstep recorder's
+        child's, from its ring: :mod:`core.recording.process`). A tick's ``to_record`` may
+        give its message's bytes rather than its record (the child's, too).
     log_ns : callable
         Core time ``t`` (s) -> the message's log time, ns since the epoch.
     pause : callable
@@ -752,6 +755,10 @@ def item_messages(item: tuple, log_ns: Any, pause: Any = _nothing, want: Any = _
                 topic = f"{S.INPUT}/{S.SAMPLE_TOPICS[name]}"
                 if want(topic):
                     yield topic, S.SAMPLE_SCHEMAS[name], s.t, codec.sample_bytes(s), None
+    elif what == "encoded":   # messages built already (the lockstep child's, from the ring's rows)
+        for m in item[2]:
+            if want(m[0]):
+                yield m
     elif what == "health":
         _, t, health = item
         if want(S.HEALTH_TOPIC):
