@@ -22,7 +22,9 @@ tick work time over all its ticks. Reported: the median over the runs of each, o
 on / off of those medians, and the median of the paired on - off differences; then
 ``sonarservo replay`` of the last recording: x real time.
 
-``--child``: the lockstep recorder's child alone (:mod:`core.recording.process`, what
+``--child`` (not available since the recorder's ring: its captured pipe stream no longer
+holds the ticks and polls; bench/bench_record_lockstep.py gives the child's CPU): the lockstep
+recorder's child alone (:mod:`core.recording.process`, what
 ``sonarservo run --record`` writes with). A ``--duration`` s run of paper-calm seed
 ``--seed`` is recorded once, the byte stream its loop hands the child kept; then that same
 stream is fed, ``--repeats`` times, to the child's recorder (``_ChildRecorder``, its
@@ -332,7 +334,13 @@ def main() -> int:
     ap.add_argument("--root", metavar="DIR", help=argparse.SUPPRESS)
     a = ap.parse_args()
     if a.child:
-        return _child(a)
+        # the captured pipe stream no longer holds the ticks and polls: since the recorder's
+        # ring (core/recording/process.py) they go through shared memory, which the capture
+        # does not keep, so a feed of it would time the rare items only
+        print("bench_record.py --child: not available since the recorder's ring (the ticks and polls "
+              "no longer go through the pipe it captures); the child's CPU is "
+              "bench/bench_record_lockstep.py's 'recorder process CPU' line", file=sys.stderr)
+        return 2
     from tools.replay import load_inputs, replay
     # as `sonarservo core` runs its loop (core/server.py): the GIL handed back within 0.5 ms
     sys.setswitchinterval(0.0005)
