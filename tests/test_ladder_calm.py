@@ -71,11 +71,18 @@ def _fly(engine_cls, sc, seed: int, duration: float, commands: dict, **config) -
     return {"events": log.events, "ticks": ticks, "calm": calm}
 
 
-def _same(a: dict, b: dict) -> None:
-    assert a["events"] == b["events"]
-    for ta, tb in zip(a["ticks"], b["ticks"]):
+def _fly_both(sc, seed: int, duration: float, commands: dict, **config) -> dict:
+    """:func:`_fly` with the calm engine and with one walking every tick (which is never
+    calm): the same events in order and the same mode, reason and thrust every tick; the
+    calm engine's flight."""
+    calm = _fly(Engine, sc, seed, duration, commands, **config)
+    walk = _fly(Walking, sc, seed, duration, commands, **config)
+    assert walk["calm"] == []
+    assert calm["events"] == walk["events"]
+    for ta, tb in zip(calm["ticks"], walk["ticks"]):
         assert ta == tb
-    assert len(a["ticks"]) == len(b["ticks"])
+    assert len(calm["ticks"]) == len(walk["ticks"])
+    return calm
 
 
 FAULTS = st.sampled_from([
@@ -114,10 +121,7 @@ def test_calm_ticks_give_the_modes_reasons_alerts_and_thrust_of_a_walk_every_tic
     sc, seed = _scenario(base, current, faults, seed)
     config = dict(nav_stale_timeout_s=nav_stale_s, lost_hold_s=lost_s[0],
                   lost_failsafe_s=lost_s[1])
-    calm = _fly(Engine, sc, seed, 20.0, commands, **config)
-    walk = _fly(Walking, sc, seed, 20.0, commands, **config)
-    assert walk["calm"] == []
-    _same(calm, walk)
+    _fly_both(sc, seed, 20.0, commands, **config)
 
 
 def test_a_quiet_run_is_calm_on_most_ticks_and_walks_on_its_events():
@@ -125,9 +129,7 @@ def test_a_quiet_run_is_calm_on_most_ticks_and_walks_on_its_events():
     ticks are calm (the walk only on the calm's deadlines and events), and nothing differs
     from walking every tick."""
     sc, seed = _scenario("paper-waves", (0.2, 90.0), [], 3)
-    calm = _fly(Engine, sc, seed, 30.0, {})
-    walk = _fly(Walking, sc, seed, 30.0, {})
-    _same(calm, walk)
+    calm = _fly_both(sc, seed, 30.0, {})
     assert len(calm["calm"]) > 0.8 * len(calm["ticks"]), (len(calm["calm"]), len(calm["ticks"]))
 
 
@@ -138,9 +140,7 @@ def test_a_stuck_surge_thruster_is_evaded_at_the_same_tick_as_by_the_walk():
     faults = [{"kind": "thruster", "axis": "X", "mode": "stuck", "start_s": 0.5,
                "duration_s": 20.0}]
     sc, seed = _scenario("paper-calm", (0.1, 90.0), faults, 1)
-    calm = _fly(Engine, sc, seed, 25.0, {})
-    walk = _fly(Walking, sc, seed, 25.0, {})
-    _same(calm, walk)
+    calm = _fly_both(sc, seed, 25.0, {})
     modes = [e[3] for e in calm["events"] if e[0] == "mode"]
     assert "TOO NEAR" in modes and "FAILSAFE" in modes, modes
 
@@ -151,9 +151,7 @@ def test_the_lost_wall_clock_alarm_and_failsafe_come_at_the_walks_ticks():
     same ticks and with the same reasons as walking every tick."""
     faults = [{"kind": "sonar_blackout", "start_s": 8.0, "duration_s": 35.0}]
     sc, seed = _scenario("paper-calm", (0.2, 90.0), faults, 2)
-    calm = _fly(Engine, sc, seed, 45.0, {})
-    walk = _fly(Walking, sc, seed, 45.0, {})
-    _same(calm, walk)
+    calm = _fly_both(sc, seed, 45.0, {})
     modes = [e[3] for e in calm["events"] if e[0] == "mode"]
     assert "LOST WALL" in modes and "FAILSAFE" in modes, modes
     assert any(a[0] == "alert" and a[2] == "alarm" and "lost_hold_s" in a[3]
@@ -171,9 +169,7 @@ def test_a_dvl_lock_lost_while_calm_is_a_navigation_failsafe_at_the_walks_tick()
     faults = [{"kind": "dvl_lock_loss", "start_s": 8.0, "duration_s": 3.0,
                "rearm_after_s": 1.0}]
     sc, seed = _scenario("paper-calm", (0.2, 90.0), faults, 4)
-    calm = _fly(Engine, sc, seed, 16.0, {}, nav_stale_timeout_s=0.4)
-    walk = _fly(Walking, sc, seed, 16.0, {}, nav_stale_timeout_s=0.4)
-    _same(calm, walk)
+    calm = _fly_both(sc, seed, 16.0, {}, nav_stale_timeout_s=0.4)
     stale = [e for e in calm["events"] if e[0] == "mode" and e[3] == "FAILSAFE"]
     assert stale and stale[0][4].startswith("navigation stale: dvl"), calm["events"]
     assert calm["calm"].count("SERVOING") > 200
@@ -184,9 +180,7 @@ def test_corners_turned_in_the_tank_circuit_at_the_walks_ticks():
     current, 100 s (two corners turned): the same as walking every tick, with calm ticks
     between the corners."""
     sc, seed = _scenario("tank-circuit", (0.1, 45.0), [], 1)
-    calm = _fly(Engine, sc, seed, 100.0, {})
-    walk = _fly(Walking, sc, seed, 100.0, {})
-    _same(calm, walk)
+    calm = _fly_both(sc, seed, 100.0, {})
     modes = [e[3] for e in calm["events"] if e[0] == "mode"]
     assert modes.count("CORNER") == 2, modes
     assert calm["calm"].count("SERVOING") > 0.5 * sum(1 for t in calm["ticks"] if t[1] == "SERVOING")
@@ -198,9 +192,7 @@ def test_a_setpoint_near_the_standoff_is_too_near_at_the_walks_tick():
     NEAR at the walk's tick with its reason (fails when the calm does not watch it)."""
     sc, seed = _scenario("paper-waves", (0.2, 90.0), [], 2)
     cmds = {300: {"op": "set", "key": "x_d", "value": 1.1}}
-    calm = _fly(Engine, sc, seed, 16.0, cmds)
-    walk = _fly(Walking, sc, seed, 16.0, cmds)
-    _same(calm, walk)
+    calm = _fly_both(sc, seed, 16.0, cmds)
     near = [e for e in calm["events"] if e[0] == "mode" and e[3] == "TOO NEAR"]
     assert near and "below the standoff" in near[0][4], calm["events"]
     assert calm["calm"].count("SERVOING") > 300
