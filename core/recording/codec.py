@@ -13,6 +13,7 @@ from __future__ import annotations
 import base64
 import binascii
 import math
+import operator
 import zlib
 from dataclasses import dataclass, fields, is_dataclass
 from typing import Any
@@ -21,7 +22,7 @@ import numpy as np
 
 from core import messages as M
 from core.jsonable import jsonable
-from core.recording.build import ENCODE as _encode, value_text as _value_text
+from core.recording.build import ENCODE as _encode, template, value_text as _value_text
 
 _isfinite, _float_repr = math.isfinite, float.__repr__
 
@@ -76,8 +77,6 @@ def sample_bytes(s: Any) -> bytes:
     if spec is None:
         if cls.__name__ == "SonarBeam":
             return _encode(beam_to_json(s)).encode()
-        import operator
-        from core.recording.build import template
         floats = _FLOATS[cls.__name__]
         names = tuple(f.name for f in fields(s))
         get = operator.attrgetter(*names) if len(names) > 1 else (lambda o, n=names[0]: (getattr(o, n),))

@@ -315,7 +315,6 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
     """
 
     lossless = True
-    _tick_prev = _tick_start = _tick_end = 0.0   # noted by the tap; no idle window to keep here
 
     def __init__(self, path: str | Path, frame_every: int = 1, max_pending_frames: int | None = None,
                  flush_s: float | None = None) -> None:
@@ -798,13 +797,6 @@ class _Tap(TapLink):
         rec.inputs(self._time(), samples, link.armed)
         return samples
 
-    def health(self) -> dict:
-        h = self._link.health()
-        self._rec.health(self._time(), h)
-        out = dict(h)
-        row = self._rec.link_health()
-        out[row.name] = row
-        return out
 
 
 # ---------------------------------------------------------------------- the child process
@@ -1120,14 +1112,14 @@ class _RingReader:
                 sig = int(v[33])
                 if sig >= 0:
                     feed(None, self._poll_item(sig, off + _TICK_HEAD.size, v[34], v[35] != 0.0))
-                    tail += _TICK_HEAD.size + 8 * sum(k for _, k, _ in self._sigs[sig][1])
+                    tail += _TICK_HEAD.size + self._sigs[sig][0].size
                 else:
                     tail += _TICK_HEAD.size
                 feed(None, ("tick", v[1], (self._tick_bytes(v),), _built))
             elif code == _POLL:
                 _, sig, t, armed = _POLL_HEAD.unpack_from(mm, off)
                 item = self._poll_item(int(sig), off + _POLL_HEAD.size, t, armed != 0.0)
-                tail += _POLL_HEAD.size + 8 * sum(k for _, k, _ in self._sigs[int(sig)][1])
+                tail += _POLL_HEAD.size + self._sigs[int(sig)][0].size
                 feed(None, item)
             elif code == _PIXELS:   # a frame's, kept for the frame that comes through the pipe
                 n = int(_PIXELS_HEAD.unpack_from(mm, off)[1])

@@ -825,6 +825,10 @@ class TapLink:
         self._t = self._link.now()
         return self._t
 
+    def _time(self) -> float:
+        """The time a poll's and a health row's records take: the tick's, noted by :meth:`now`."""
+        return self._t
+
     def poll(self) -> list:
         samples = self._link.poll()
         self._rec.inputs(self._t, samples, self._link.armed)
@@ -832,7 +836,7 @@ class TapLink:
 
     def health(self) -> dict:
         h = self._link.health()
-        self._rec.health(self._t, h)
+        self._rec.health(self._time(), h)
         out = dict(h)
         row = self._rec.link_health()
         out[row.name] = row  # "recorder" (or "foxglove": the live view taps the link too)
