@@ -66,7 +66,7 @@ MIN_KEY_BYTES = 16
 #: Largest command the core parses, bytes; a longer one is answered with an error ack unread.
 MAX_COMMAND_BYTES = 16 * 1024
 #: Deepest nesting of arrays and objects in a command the core decodes; a deeper one is
-#: #: refused ("command is nested too deeply") before it is decoded. The operator's commands
+#: refused ("command is nested too deeply") before it is decoded. The operator's commands
 #: nest a few deep (``{"op": "ident", "plan": {...}}``); the decoder's own limit was its
 #: recursion limit, ~1000 lists deep, reached only after building them all.
 MAX_COMMAND_DEPTH = 32

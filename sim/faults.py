@@ -90,10 +90,6 @@ FLOOD_UNKNOWN_OP = json.dumps({"op": "launch"}).encode()
 FLOOD_X_D = json.dumps({"op": "set", "key": "x_d", "value": 0.3}).encode()
 COMMON_KEYS = ("kind", "start_s", "duration_s", "rearm_after_s")
 REARM_TRIES = 10
-#: the kinds that drop or alter samples (:meth:`FaultInjector.filter`): a sample at a time none
-#: of them is active at passes as it is, with no draw from the outliers stream
-SAMPLE_KINDS = frozenset({"unplugged", "sonar_blackout", "clutter_storm", "dvl_lock_loss",
-                          "gyro_invalid", "serial_garbage", "depth_spikes"})
 #: a sample's type -> the device an ``unplugged`` fault names
 _DEVICE_OF = {DvlSample: "dvl", GyroSample: "gyro", AttitudeSample: "attitude",
               DepthSample: "depth", SonarFrame: "sonar", SonarDetection: "sonar",
@@ -104,6 +100,9 @@ _KINDS_OF = {DvlSample: ("dvl_lock_loss",), GyroSample: ("gyro_invalid", "serial
              AttitudeSample: (), DepthSample: ("depth_spikes",),
              SonarFrame: ("sonar_blackout", "clutter_storm"),
              SonarDetection: ("sonar_blackout", "clutter_storm"), SonarBeam: ("sonar_blackout",)}
+#: the kinds that drop or alter samples (:meth:`FaultInjector.filter`): a sample at a time none
+#: of them is active at passes as it is, with no draw from the outliers stream
+SAMPLE_KINDS = frozenset({"unplugged"}.union(*_KINDS_OF.values()))
 
 
 @dataclass(frozen=True, slots=True)

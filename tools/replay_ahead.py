@@ -135,7 +135,7 @@ def _child(conn: Any, out: socket.socket) -> None:
                     stop = True
                 elif m[0] == "go":
                     pending, stop = m, True
-            if stop or k >= len(frames):
+            if stop:
                 break
             before_k = det.rng_states()
             try:

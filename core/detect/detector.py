@@ -358,7 +358,7 @@ class WallDetector:
     def detect_points(self, pts: np.ndarray, t: float, bearings: np.ndarray, r_max: float,
                       predicted: tuple[float, float] | None = None,
                       predicted_var: tuple[float, float] | None = None, *,
-                      config: DetectorConfig | None = None, started: float | None = None,
+                      config: DetectorConfig | None = None,
                       extent_trim: int = EXTENT_TRIM, end_beams: int = END_BEAMS,
                       rays: tuple[np.ndarray, np.ndarray] | None = None) -> WallFix:
         """The fit, extent, further lines and gates of :meth:`detect` on first returns already
@@ -380,8 +380,6 @@ class WallDetector:
         config : DetectorConfig or None
             Settings for this call only (e.g. fewer ``min_inliers`` for a sector of a few
             beams); None: the detector's own.
-        started : float or None
-            ``time.perf_counter()`` when the work began (for ``compute_ms``); None: now.
         extent_trim : int
             Extreme inliers the visible extent leaves out at each end
             (:func:`core.detect.extent.visible_extent`; a sweep of a dozen beams: 0).
@@ -396,7 +394,7 @@ class WallDetector:
             rays (:func:`core.detect.extent.ends_seen`). None: every ray from the sonar, each
             point on the beam nearest its bearing (an imaging frame).
         """
-        t0 = time.perf_counter() if started is None else started
+        t0 = time.perf_counter()
         cfg = self._config if config is None else config
         st = self._point_stages(pts, float(t), bearings, r_max, cfg)
         return self._finish(st, predicted, predicted_var, t0, cfg, extent_trim, end_beams, rays)

@@ -347,10 +347,13 @@ def note_disarmed(e, s: Situation) -> None:
     ms.fix_since_arm = False
 
 
-@quiet("note_disarmed")
-def note_disarmed_calm(e, s: Situation, calm: Calm) -> float | None:
-    """Armed (the calm's key), :func:`note_disarmed` does nothing."""
+def _armed_calm(e, s: Situation, calm: Calm) -> float | None:
+    """Armed (the calm's key): :func:`note_disarmed` does nothing and :func:`not_armed` gives
+    no reason."""
     return math.inf if s.armed else None
+
+
+quiet("note_disarmed")(_armed_calm)
 
 
 @guard
@@ -371,9 +374,7 @@ def not_armed(e, s: Situation) -> str | None:
     return "not armed" if not s.armed else None
 
 
-@quiet("not_armed")
-def not_armed_calm(e, s: Situation, calm: Calm) -> float | None:
-    return math.inf if s.armed else None
+quiet("not_armed")(_armed_calm)
 
 
 # -- 6. acquire -----------------------------------------------------------------------------
