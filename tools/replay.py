@@ -294,13 +294,8 @@ class _Collect(EngineRecorder):
         self.modes: list[dict] = []
 
     def write(self, kind: str, t: float, payload: dict | None = None) -> None:
-        # the engine's tick and fix payloads hold Python floats (NaN already None): what the
-        # recorder's JSON reads back as; only the compared fields are kept
-        if kind == "tick":
-            self._ticks.append((t, (payload,), None))
-        elif kind == "fix":
-            self._fixes.append(((t, payload), None))
-        elif kind == "mode":
+        # (the ticks and fixes come through write_tick and write_fix, built after the run)
+        if kind == "mode":
             self.modes.append({"t": t, **payload})
 
     def write_tick(self, t: float, parts: tuple, to_record: Callable[..., dict]) -> None:
@@ -319,11 +314,11 @@ class _Collect(EngineRecorder):
                 or len(self._built[1]) != len(self._fixes):
             ticks = []
             for t, parts, to_record in self._ticks:
-                rec = parts[0] if to_record is None else to_record(*parts)
+                rec = to_record(*parts)   # Python floats (NaN None): what the JSON reads back as
                 ticks.append({"t": t, "mode": rec["mode"], "estimate": rec["estimate"], "tau": rec["tau"]})
             fixes = []
             for fix, to_record in self._fixes:
-                t, rec = fix if to_record is None else (fix.t, to_record(fix))
+                t, rec = fix.t, to_record(fix)
                 fixes.append({k: rec.get(k) for k in ("x", "psi", "accepted", "reason", "inliers")}
                              | {"t": t})
             self._built = (ticks, fixes)
