@@ -39,7 +39,7 @@ def _script(seed: int) -> list:
     return calls
 
 
-def _run(w, calls: list) -> None:
+def _run(w, calls: list, finish: bool = True) -> None:
     for c in calls:
         if c[0] == "start":
             w.start(profile=c[1], library=c[2])
@@ -53,7 +53,83 @@ def _run(w, calls: list) -> None:
             w.add_metadata(name=c[1], data=c[2])
         elif c[0] == "flush":
             w.flush()
+    if finish:
+        w.finish()
+
+
+def _run_batched(w, calls: list, seed: int, limit: int | None = None) -> int:
+    """:func:`_run`, but each run of consecutive messages (their sequence numbers consecutive)
+    given to ``add_messages`` in batches of 1 to 60 (``limit``: a batch stopped where the
+    chunk passes it, the writer's chunk then closed by a flush and the rest given again).
+    Returns how many batches stopped short so."""
+    rnd = random.Random(seed)
+    pending: list = []
+    short = [0]
+
+    def put() -> None:
+        while pending:
+            k = rnd.randint(1, 60)
+            batch, pending[:] = pending[:k], pending[k:]
+            while batch:
+                ids, lt, data, pt, seq = ([c[i] for c in batch] for i in (1, 2, 3, 4, 5))
+                took = w.add_messages(ids, lt, pt, data, seq[0], limit=limit)
+                assert took == len(batch) or w.size > limit
+                if limit is not None and w.size > limit:
+                    w.flush()
+                short[0] += took < len(batch)
+                batch = batch[took:]
+    for c in calls:
+        if c[0] == "message" and (not pending or c[5] == pending[-1][5] + 1):
+            pending.append(c)
+            continue
+        put()
+        if c[0] == "message":
+            pending.append(c)
+        else:
+            _run(w, [c], finish=False)
+    put()
     w.finish()
+    return short[0]
+
+
+def _flushing_at(limit: int, calls: list) -> list:
+    """``calls`` with a flush after each message that takes the chunk past ``limit`` bytes, as
+    the recorder's per-message path closes its chunks (:meth:`ChunkedWriter.size` looked at
+    after each ``add_message``), for the package's writer."""
+    w, out = ChunkedWriter(io.BytesIO(), chunk_size=None, compression=""), []
+    for c in calls:
+        _run(w, [c], finish=False)
+        out.append(c)
+        if c[0] == "message" and w.size > limit:
+            w.flush()
+            out.append(("flush",))
+    return out
+
+
+@pytest.mark.parametrize("compression", ["lz4", ""])
+@pytest.mark.parametrize("chunk_size", [4096, 1 << 20])
+def test_a_batch_of_messages_gives_the_mcap_packages_bytes(compression, chunk_size):
+    """``add_messages`` of batches of messages (the lockstep child's way) gives the bytes of
+    the package's writer given each of them in turn: chunks closed past ``chunk_size`` inside
+    a batch, schemas, channels, metadata and flushes between batches."""
+    calls = _script(7)
+    ours, theirs = io.BytesIO(), io.BytesIO()
+    _run_batched(ChunkedWriter(ours, chunk_size=chunk_size, compression=compression), calls, seed=3)
+    _run(Writer(theirs, chunk_size=chunk_size,
+                compression=CompressionType.LZ4 if compression else CompressionType.NONE), calls)
+    assert ours.getvalue() == theirs.getvalue()
+
+
+def test_a_batch_stopped_past_its_limit_gives_the_bytes_of_a_flush_after_that_message():
+    """A batch given a ``limit`` (the recorder's own chunk bound, ``CHUNK_BYTES``) stops after
+    the message that takes the chunk past it: closing the chunk there gives the bytes of the
+    package's writer flushed after that same message."""
+    calls = [c for c in _script(5) if c[0] != "flush"]
+    ours, theirs = io.BytesIO(), io.BytesIO()
+    short = _run_batched(ChunkedWriter(ours, chunk_size=None, compression="lz4"), calls, seed=4, limit=6000)
+    _run(Writer(theirs, chunk_size=1 << 30, compression=CompressionType.LZ4), _flushing_at(6000, calls))
+    assert ours.getvalue() == theirs.getvalue()
+    assert short > 5   # batches stopped inside, not only at their ends
 
 
 @pytest.mark.parametrize("compression", ["lz4", ""])

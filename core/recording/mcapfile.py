@@ -10,7 +10,10 @@ of it under cProfile).
 Here a message is one ``struct.pack`` of its record's header and its data kept as it is: a
 chunk is a list of byte strings, joined once when it is closed (for LZ4 and its CRC) or, with
 no compression, written as they are (a frame's 130 kB of base64 never copied again). The
-statistics and the message indexes are taken per chunk, when it is closed.
+statistics and the message indexes are taken per chunk, when it is closed, from the chunk's
+messages' channels, log times and offsets kept in three flat lists. :meth:`ChunkedWriter.add_messages`
+takes a batch of messages in one pass (their headers packed by one ``map``, their offsets one
+``accumulate``): the lockstep recorder's child writes a ring read's ticks and polls so.
 
 The records (the MCAP specification, https://mcap.dev/spec): a record is its opcode (1 byte),
 its length (uint64 LE) and its fields; a string is a uint32 length and UTF-8; a map a uint32
@@ -24,6 +27,9 @@ from __future__ import annotations
 
 import struct
 import zlib
+from bisect import bisect_right
+from collections import Counter
+from itertools import accumulate, repeat
 from typing import Any, BinaryIO
 
 MAGIC = b"\x89MCAP0\r\n"
@@ -88,7 +94,10 @@ class ChunkedWriter:
         self._data: list = []              # the records not in a chunk, waiting to be written
         self._parts: list = []             # the chunk in progress: its records' bytes
         self._size = 0                     # ... their length
-        self._index: dict[int, list] = {}  # channel id -> [log time, offset, log time, offset, ...]
+        # the chunk's messages, in order: channel id, log time, offset in the chunk
+        self._cids: list[int] = []
+        self._times: list[int] = []
+        self._offs: list[int] = []
         self._schemas: list[bytes] = []    # the Schema and Channel records (the summary repeats them)
         self._channels: list[bytes] = []
         self._counts: dict[int, int] = {}  # messages a channel
@@ -140,11 +149,9 @@ class ChunkedWriter:
         """A Message in the chunk in progress (the chunk closed once past ``chunk_size``)."""
         n = len(data)
         size = self._size
-        index = self._index.get(channel_id)
-        if index is None:
-            index = self._index[channel_id] = []
-        index += (log_time, size)   # the chunk's first and last log time taken from these at its close
-        self._index_count += 1
+        self._cids.append(channel_id)
+        self._times.append(log_time)
+        self._offs.append(size)
         parts = self._parts
         parts.append(_MESSAGE.pack(MESSAGE, _MESSAGE_HEAD + n, channel_id, sequence, log_time, publish_time))
         parts.append(data)
@@ -152,7 +159,58 @@ class ChunkedWriter:
         if size > self.chunk_size:
             self._close_chunk()
 
-    _index_count = 0   # messages in the chunk in progress
+    def add_messages(self, channel_ids: list, log_times: list, publish_times: list, datas: list,
+                     sequence: int, limit: float | None = None) -> int:
+        """Messages in the chunk in progress, as :meth:`add_message` of each in turn (the
+        ``k``-th with sequence number ``sequence + k``; the chunk closed after any that takes
+        it past ``chunk_size``), in one pass: the records' headers by one ``map`` of their
+        ``struct``, the offsets by one ``accumulate`` of their lengths.
+
+        Parameters
+        ----------
+        channel_ids, log_times, publish_times, datas : list, (n,)
+            Each message's channel, times (ns) and data.
+        sequence : int
+            The first message's sequence number.
+        limit : float or None
+            Stop after the message that takes the chunk in progress past ``limit`` bytes,
+            leaving the chunk open (the caller closes it).
+
+        Returns
+        -------
+        int
+            How many of the messages were added (all, or up to the one past ``limit``).
+        """
+        n, at = len(datas), 0
+        while at < n:
+            size = self._size
+            ids, lt, pt, ds = ((channel_ids, log_times, publish_times, datas) if at == 0 else
+                               (channel_ids[at:], log_times[at:], publish_times[at:], datas[at:]))
+            lens = list(map(len, ds))
+            # the chunk's size after each message: its record 31 bytes of header and the data
+            ends = list(accumulate([k + _MESSAGE.size for k in lens], initial=size))
+            stop = self.chunk_size if limit is None else min(self.chunk_size, limit)
+            k = len(ds)
+            if ends[-1] > stop:   # the first message past the bound is the last taken
+                k = bisect_right(ends, stop, 1)
+                if k < len(ds):
+                    ids, lt, pt, ds, lens = ids[:k], lt[:k], pt[:k], ds[:k], lens[:k]
+            heads = list(map(_MESSAGE.pack, repeat(MESSAGE, k), [_MESSAGE_HEAD + x for x in lens], ids,
+                             range(sequence + at, sequence + at + k), lt, pt))
+            records = [None] * (2 * k)
+            records[0::2] = heads
+            records[1::2] = ds
+            self._parts += records
+            self._cids += ids
+            self._times += lt
+            self._offs += ends[:k]
+            self._size = size = ends[k]
+            at += k
+            if size > self.chunk_size:
+                self._close_chunk()
+            if limit is not None and size > limit:
+                return at
+        return at
 
     def add_metadata(self, name: str, data: dict) -> None:
         """A Metadata record, written now (before the chunk in progress), and its index."""
@@ -224,13 +282,16 @@ class ChunkedWriter:
 
     def _close_chunk(self) -> None:
         """The chunk in progress, if it holds a message: its Chunk record, its MessageIndex
-        records, its ChunkIndex kept for the summary; the statistics taken."""
-        if not self._index_count:
+        records (a channel's in the order of its first message in the chunk, its entries in
+        the messages' order, as the package writes them), its ChunkIndex kept for the summary;
+        the statistics taken."""
+        cids, times, offs = self._cids, self._times, self._offs
+        if not cids:
             return
         parts, size = self._parts, self._size
-        t0 = min(min(e[0::2]) for e in self._index.values())
-        t1 = max(max(e[0::2]) for e in self._index.values())
-        compression = "" if self._alone and self._alone.issuperset(self._index) else self.compression
+        t0, t1 = min(times), max(times)
+        order = dict.fromkeys(cids)   # the channels in the order of their first message
+        compression = "" if self._alone and self._alone.issuperset(order) else self.compression
         if compression:
             raw = b"".join(parts)
             crc = zlib.crc32(raw)
@@ -252,19 +313,29 @@ class ChunkedWriter:
         offsets = []
         counts = self._counts
         at = index_at
-        for cid, entries in self._index.items():
-            n = len(entries)
-            rec = _OP_LEN.pack(MESSAGE_INDEX, 6 + 8 * n) + _U16.pack(cid) + _U32.pack(8 * n) \
-                + struct.pack(f"<{n}Q", *entries)
+        if len(order) > 1:   # the messages grouped by channel, in that order (a stable sort)
+            rank = {c: i for i, c in enumerate(order)}
+            by = sorted(range(len(cids)), key=list(map(rank.__getitem__, cids)).__getitem__)
+            times, offs = list(map(times.__getitem__, by)), list(map(offs.__getitem__, by))
+        per = Counter(cids)
+        first = 0
+        for cid in order:
+            n = per[cid]
+            entries = [0] * (2 * n)
+            entries[0::2] = times[first:first + n]
+            entries[1::2] = offs[first:first + n]
+            first += n
+            rec = _OP_LEN.pack(MESSAGE_INDEX, 6 + 16 * n) + _U16.pack(cid) + _U32.pack(16 * n) \
+                + struct.pack(f"<{2 * n}Q", *entries)
             offsets.append(_U16.pack(cid) + _U64.pack(at))
             at += len(rec)
             self._data.append(rec)
-            counts[cid] = counts.get(cid, 0) + n // 2
+            counts[cid] = counts.get(cid, 0) + n
         index_len = at - index_at
         self._write_data()
-        offs = b"".join(offsets)
+        offs_rec = b"".join(offsets)
         self._chunk_indexes.append(_record(CHUNK_INDEX, _U64.pack(t0) + _U64.pack(t1) + _U64.pack(chunk_at)
-                                           + _U64.pack(chunk_len) + _U32.pack(len(offs)) + offs
+                                           + _U64.pack(chunk_len) + _U32.pack(len(offs_rec)) + offs_rec
                                            + _U64.pack(index_len) + comp + _U64.pack(stored)
                                            + _U64.pack(size)))
         if self._chunks == 0:
@@ -272,5 +343,5 @@ class ChunkedWriter:
         else:
             self._start, self._end = min(self._start, t0), max(self._end, t1)
         self._chunks += 1
-        self._messages += self._index_count
-        self._parts, self._size, self._index, self._index_count = [], 0, {}, 0
+        self._messages += len(cids)
+        self._parts, self._size, self._cids, self._times, self._offs = [], 0, [], [], []

@@ -967,13 +967,19 @@ class _RingReader:
             out.append(s)
         return (*item[:3], tuple(out), *item[4:])
 
-    def _samples(self, sig: int, at: int) -> tuple:
-        """The samples of a poll whose classes are the name ``sig``, their fields at ``at``."""
+    def _layout(self, sig: int) -> tuple:
+        """How a poll whose samples' classes are the name ``sig`` lies in the ring: the
+        ``struct`` of its samples' fields, and per sample its class's maker, its fields' count
+        and which are bools; taken once a name."""
         got = self._sigs.get(sig)
         if got is None:
             lay = [(M.slot_maker(c), _LAYOUTS[c][1], _LAYOUTS[c][2]) for c in self.names[sig]]
             got = self._sigs[sig] = (struct.Struct(f"<{sum(k for _, k, _ in lay)}d"), lay)
-        row, lay = got
+        return got
+
+    def _samples(self, sig: int, at: int) -> tuple:
+        """The samples of a poll whose classes are the name ``sig``, their fields at ``at``."""
+        row, lay = self._layout(sig)
         vals = row.unpack_from(self.mm, at)
         out, i = [], 0
         for make, k, bools in lay:
@@ -1068,29 +1074,35 @@ class _RingReader:
             i += k
         return poll.replace("%", "%%").replace(f_text, "%r"), out
 
-    def _poll_item(self, sig: int, at: int, t: float, armed: bool) -> tuple:
-        """The item of a poll in the ring (samples' classes the name ``sig``, their fields at
-        ``at``): its messages already encoded (``("encoded", t, messages)``, the same bytes as
-        ``item_messages`` of the poll: :meth:`_poll_template`) where all of its numbers are
-        finite; else the poll with its samples (:meth:`_samples`), as before."""
-        got = self._sigs.get(sig)
-        if got is None:
-            self._samples(sig, at)
-            got = self._sigs[sig]
-        row, lay = got
+    def _poll_msgs(self, sig: int, at: int, t: float, armed: bool) -> list | None:
+        """The messages ``(topic, schema, t, data)`` of a poll in the ring (samples' classes the
+        name ``sig``, their fields at ``at``), the same bytes as ``item_messages`` of the poll
+        (:meth:`_poll_template`), where all of its numbers are finite; else None (the poll then
+        goes with its samples: :meth:`_samples`)."""
+        row = self._layout(sig)[0]
         vals = row.unpack_from(self.mm, at)
-        if _isfinite(sum(vals) + t):   # a NaN or an infinity anywhere makes the sum one
-            key = (sig, armed, *[vals[i] != 0.0 for i in self._bools(sig)])
-            spec = self._polls.get(key, False)
-            if spec is False:
-                spec = self._polls[key] = self._poll_template(sig, armed, key[2:])
-            if spec is not None:
-                poll, samples = spec
-                vals = (*vals, 0.0)
-                msgs = [(S.POLL_TOPIC, S.POLL_SCHEMA, t, (poll % t).encode(), None)]
-                msgs += [(topic, schema, vals[ti], (text % get(vals)[:-1]).encode(), None)
-                         for topic, schema, text, ti, get in samples]
-                return ("encoded", t, msgs)
+        if not _isfinite(sum(vals) + t):   # a NaN or an infinity anywhere makes the sum one
+            return None
+        key = (sig, armed, *[vals[i] != 0.0 for i in self._bools(sig)])
+        spec = self._polls.get(key, False)
+        if spec is False:
+            spec = self._polls[key] = self._poll_template(sig, armed, key[2:])
+        if spec is None:
+            return None
+        poll, samples = spec
+        vals = (*vals, 0.0)
+        msgs = [(S.POLL_TOPIC, S.POLL_SCHEMA, t, (poll % t).encode())]
+        msgs += [(topic, schema, vals[ti], (text % get(vals)[:-1]).encode())
+                 for topic, schema, text, ti, get in samples]
+        return msgs
+
+    def _poll_item(self, sig: int, at: int, t: float, armed: bool) -> tuple:
+        """The item of a poll in the ring: its messages already encoded (``("encoded", t,
+        messages)``, :meth:`_poll_msgs`) where all of its numbers are finite; else the poll
+        with its samples (:meth:`_samples`), as before."""
+        msgs = self._poll_msgs(sig, at, t, armed)
+        if msgs is not None:
+            return ("encoded", t, [(*m, None) for m in msgs])
         return ("poll", t, armed, self._samples(sig, at), 0, 0)
 
     def _bools(self, sig: int) -> tuple:
@@ -1102,25 +1114,41 @@ class _RingReader:
         return got
 
     def read(self, upto: int) -> None:
-        """Every record before byte ``upto`` (a head the loop told) fed to the recorder."""
-        mm, mask, tail, feed = self.mm, self.size - 1, self.tail, self.rec.feed
+        """Every record before byte ``upto`` (a head the loop told) fed to the recorder: the
+        ticks' and polls' messages encoded here (:meth:`_tick_bytes`, :meth:`_poll_msgs`) and
+        written together (:meth:`_write`); a poll whose numbers are not all finite as its
+        samples, in its place among them."""
+        mm, mask, tail = self.mm, self.size - 1, self.tail
+        msgs: list = []    # the messages (topic, schema, t, data) read so far, in order
+        ends: list = []    # where each item's messages end among them
+        last_t = None      # the latest item's core time
         while tail < upto:
             off = _RING_AT + (tail & mask)
             code = _CODE.unpack_from(mm, off)[0]
-            if code == _TICK:
-                v = _TICK_HEAD.unpack_from(mm, off)
-                sig = int(v[33])
-                if sig >= 0:
-                    feed(None, self._poll_item(sig, off + _TICK_HEAD.size, v[34], v[35] != 0.0))
-                    tail += _TICK_HEAD.size + self._sigs[sig][0].size
-                else:
+            if code == _TICK or code == _POLL:
+                if code == _TICK:
+                    v = _TICK_HEAD.unpack_from(mm, off)
+                    sig, pt, armed, at = int(v[33]), v[34], v[35] != 0.0, off + _TICK_HEAD.size
                     tail += _TICK_HEAD.size
-                feed(None, ("tick", v[1], (self._tick_bytes(v),), _built))
-            elif code == _POLL:
-                _, sig, t, armed = _POLL_HEAD.unpack_from(mm, off)
-                item = self._poll_item(int(sig), off + _POLL_HEAD.size, t, armed != 0.0)
-                tail += _POLL_HEAD.size + self._sigs[int(sig)][0].size
-                feed(None, item)
+                else:
+                    _, sig, pt, armed = _POLL_HEAD.unpack_from(mm, off)
+                    sig, armed, at = int(sig), armed != 0.0, off + _POLL_HEAD.size
+                    tail += _POLL_HEAD.size
+                if sig >= 0:
+                    tail += self._layout(sig)[0].size
+                    poll = self._poll_msgs(sig, at, pt, armed)
+                    if poll is not None:
+                        msgs += poll
+                        ends.append(len(msgs))
+                    else:   # as its samples, after the messages before it
+                        self._write(msgs, ends, last_t)
+                        msgs, ends = [], []
+                        self.rec.feed(None, ("poll", pt, armed, self._samples(sig, at), 0, 0))
+                    last_t = pt
+                if code == _TICK:
+                    msgs.append((S.TICK_TOPIC, S.TICK_SCHEMA, v[1], self._tick_bytes(v)))
+                    ends.append(len(msgs))
+                    last_t = v[1]
             elif code == _PIXELS:   # a frame's, kept for the frame that comes through the pipe
                 n = int(_PIXELS_HEAD.unpack_from(mm, off)[1])
                 at = off + _PIXELS_HEAD.size
@@ -1130,9 +1158,26 @@ class _RingReader:
                 tail += self.size - (tail & mask)
             else:
                 raise ValueError(f"the recorder's ring: a record of kind {code!r} at byte {tail}")
+        self._write(msgs, ends, last_t)
         self.tail = tail
         _Q.pack_into(mm, 0, tail)
 
+    def _write(self, msgs: list, ends: list, last_t: float | None) -> None:
+        """Items' messages read from the ring (:meth:`read`) to the recorder: in one pass
+        (:meth:`core.recording.writer.McapRecorder.write_encoded`) once its first item is
+        written (its frame transform) and while it is open; else item by item, as ``feed``
+        takes them. ``last_t``: the latest item's core time (the recorder's engine time)."""
+        if not ends:
+            return
+        rec = self.rec
+        if rec._tf_done and not rec._closed:
+            rec.engine_t.t = last_t
+            rec.write_encoded(msgs, ends)
+            return
+        at = 0
+        for end in ends:
+            rec.feed(None, ("encoded", msgs[at][2], [(*m, None) for m in msgs[at:end]]))
+            at = end
 
 class _EngineTime:
     """The core time of the latest item, as the child knows the engine (its status messages)."""

@@ -52,6 +52,7 @@ the file without raising; the marker stays, so the file is finished once there i
 """
 from __future__ import annotations
 
+import bisect
 import errno
 import math
 import os
@@ -529,6 +530,78 @@ class McapRecorder(LoopPaced, FrameSelection, EngineRecorder):
             if topic == image or w.size > CHUNK_BYTES:
                 self._chunk_out()
 
+    def write_encoded(self, msgs: list, ends: list) -> None:
+        """Messages already encoded, ``(topic, schema, t, data)`` (``data`` bytes) of
+        ``len(ends)`` items (the item ``i``'s messages end before ``msgs[ends[i]]``), written as
+        :meth:`_write_item` of each item would write them (a lossless recorder's: their log
+        times the start's wall clock plus core time) in one pass: the log times and channels
+        here, the records packed by :meth:`ChunkedWriter.add_messages`, the counters once, a
+        chunk closed past ``CHUNK_BYTES`` as :meth:`_msgs` closes it. The lockstep child's way
+        with a ring read's ticks and polls (core.recording.process). A file that cannot be
+        written stops the recording, the item whose message could not be written and those
+        after it counted dropped, as :meth:`_write_item` counts them."""
+        if self.failure is not None:
+            self._dropped_writer += len(ends)
+            return
+        n = len(msgs)
+        if not n:
+            return
+        if not self.lossless or self._anchor is None or not self._tf_done:
+            raise RuntimeError("write_encoded: a lossless recorder's, after its first item")
+        wall, t0 = self._anchor
+        self._seq_at = self._seq
+        channels, last = self._channels, self._last_ns
+        cids, nss, ts, datas, done = [], [], [], [], 0
+        try:
+            for topic, schema, t, data in msgs:
+                cid = channels.get(topic)
+                if cid is None:   # a new channel: its record after the messages before it
+                    done = self._add_encoded(cids, nss, ts, datas, done)
+                    cids, nss, ts, datas = [], [], [], []
+                    cid = self._channel(topic, schema)
+                try:   # _log_ns's: the anchor's wall clock plus core time; none finite: the one before's
+                    ns = wall + round((t - t0) * 1e9)
+                except (ValueError, OverflowError, TypeError):
+                    ns = last
+                else:
+                    if ns < 0:
+                        ns = 0
+                    last = ns
+                cids.append(cid)
+                nss.append(ns)
+                ts.append(t)
+                datas.append(data)
+            self._last_ns = last
+            self._add_encoded(cids, nss, ts, datas, done)
+        except OSError as exc:   # the file cannot be written (a full disk): the recording stops
+            self._fail(exc)
+            at = self._seq - self._seq_at   # the messages of this batch in the chunk lost with it
+            self._dropped_writer += len(ends) - bisect.bisect_right(ends, at - 1)
+
+    _seq_at = 0   # the sequence number of the batch's first message (write_encoded)
+
+    def _add_encoded(self, cids: list, nss: list, ts: list, datas: list, done: int) -> int:
+        """:meth:`write_encoded`'s messages (channels, log times, core times, data) into the
+        chunk, the chunk closed (:meth:`_chunk_out`) after any that takes it past
+        ``CHUNK_BYTES``; the counters as :meth:`_msgs` keeps them. Returns ``done`` plus the
+        messages written."""
+        w, n = self._w, len(datas)
+        while datas:
+            k = w.add_messages(cids, nss, nss, datas, self._seq, limit=CHUNK_BYTES)
+            whole = k == len(datas)
+            ts_k, datas_k = (ts, datas) if whole else (ts[:k], datas[:k])
+            self._seq += k
+            self._made += k
+            self._built += k
+            self._built_bytes += sum(map(len, datas_k))
+            latest = _latest(ts_k)
+            if latest is not None and (self._built_t is None or latest > self._built_t):
+                self._built_t = latest
+            cids, nss, ts, datas = ([], [], [], []) if whole else (cids[k:], nss[k:], ts[k:], datas[k:])
+            if w.size > CHUNK_BYTES:
+                self._chunk_out()
+        return done + n
+
     def _fail(self, exc: OSError, doing: str = "") -> None:
         """The file cannot be written: the recording stops (module docstring)."""
         if self.failure is not None:
@@ -671,6 +744,16 @@ class McapRecorder(LoopPaced, FrameSelection, EngineRecorder):
                                      line=lambda: self._seq, png=self.png_images))
         finally:  # its frames free their places, written or not (a lossless loop waits on them)
             self._pending_frames -= frames_in(item)
+
+
+def _latest(ts: list) -> float | None:
+    """The latest finite core time among ``ts`` (None if none is): their sum finite, all are."""
+    try:
+        if math.isfinite(sum(ts)):
+            return float(max(ts))
+    except TypeError:
+        pass
+    return max((float(t) for t in ts if t is not None and math.isfinite(t)), default=None)
 
 
 def message_bytes(msg: dict | bytes) -> bytes:
