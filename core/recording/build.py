@@ -105,11 +105,18 @@ _INLIER, _OUTLIER = _color(0.2, 0.85, 0.3), _color(1.0, 0.55, 0.1)
 _ACCEPTED, _REJECTED = _color(0.1, 0.9, 0.2), _color(0.95, 0.15, 0.15)
 
 
+def _inlier_mask(rec: dict, n: int) -> list:
+    """A recorded fix's ``points_inlier`` for its ``n`` points: the record's list if it is one
+    of that length, else every point an inlier."""
+    mask = rec.get("points_inlier")
+    return mask if isinstance(mask, list) and len(mask) == n else [True] * n
+
+
 def _points(rec: dict) -> list[tuple[float, float, bool]]:
-    pts, mask = rec.get("points"), rec.get("points_inlier")
+    pts = rec.get("points")
     if not isinstance(pts, list):
         return []
-    mask = mask if isinstance(mask, list) and len(mask) == len(pts) else [True] * len(pts)
+    mask = _inlier_mask(rec, len(pts))
     out = []
     finite = math.isfinite
     for p, m in zip(pts, mask):
@@ -234,9 +241,8 @@ def wall_scene_bytes(rec: dict, ns: int, points: tuple | None = None) -> bytes:
     if points is None:
         pts = _points(rec)
     else:
-        mask = rec.get("points_inlier")
         xs, ys = points[0], points[1]
-        inlier = list(map(bool, mask)) if isinstance(mask, list) and len(mask) == len(xs) else [True] * len(xs)
+        inlier = list(map(bool, _inlier_mask(rec, len(xs))))
         pts = list(zip(xs, ys, inlier))
     text = ENCODE(_scene(rec, ns, pts, []))
     if not pts:
