@@ -102,21 +102,23 @@ def frame_bytes(fr: M.SonarFrame) -> bytes:
         if len(_BEARINGS) >= 8:
             _BEARINGS.clear()
         text = _BEARINGS[key] = _encode([_num(x) for x in b.tolist()])
-    truth = None if fr.truth is None else {"x": _num(fr.truth.x), "psi": _num(fr.truth.psi)}
-    head = _encode({"t": _num(fr.t), "bearings": _BEARINGS_MARK, "range_start": _num(fr.range_start),
-                    "bin_m": _num(fr.bin_m), "source": fr.source, "truth": truth, "n_bins": fr.n_bins,
-                    "n_beams": fr.n_beams, "sound_speed": _num(fr.sound_speed), "image_crc32": image_crc32(fr)})
+    head = _encode(_frame_axes(fr, _BEARINGS_MARK))
     # the first occurrence is the bearings' (the keys before them hold no string)
     return head.replace(_encode(_BEARINGS_MARK), text, 1).encode()
 
 
 def frame_to_json(fr: M.SonarFrame) -> dict:
     """A frame's axes (the image goes separately: :func:`image_message`)."""
+    return _frame_axes(fr, [_num(b) for b in np.asarray(fr.bearings, float).tolist()])
+
+
+def _frame_axes(fr: M.SonarFrame, bearings: Any) -> dict:
+    """A frame's axes as JSON, their one list of fields, with ``bearings`` as given (their
+    list, or :func:`frame_bytes`' mark for their text)."""
     truth = None if fr.truth is None else {"x": _num(fr.truth.x), "psi": _num(fr.truth.psi)}
-    return {"t": _num(fr.t), "bearings": [_num(b) for b in np.asarray(fr.bearings, float).tolist()],
-            "range_start": _num(fr.range_start), "bin_m": _num(fr.bin_m), "source": fr.source,
-            "truth": truth, "n_bins": fr.n_bins, "n_beams": fr.n_beams,
-            "sound_speed": _num(fr.sound_speed), "image_crc32": image_crc32(fr)}
+    return {"t": _num(fr.t), "bearings": bearings, "range_start": _num(fr.range_start),
+            "bin_m": _num(fr.bin_m), "source": fr.source, "truth": truth, "n_bins": fr.n_bins,
+            "n_beams": fr.n_beams, "sound_speed": _num(fr.sound_speed), "image_crc32": image_crc32(fr)}
 
 
 def beam_to_json(b: M.SonarBeam) -> dict:
