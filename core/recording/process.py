@@ -155,16 +155,16 @@ def _shared_ring(size: int) -> tuple[int, mmap.mmap]:
 
 class _PixelsInRing:
     """A sonar frame handed over through the pipe without its pixels, which are in the ring at
-    byte ``at``: the frame's class and its fields' values (the image None), the image's shape
-    and dtype; the child puts them together again (:meth:`_RingReader.frame`)."""
+    byte ``at``: the frame's class and its fields' values (the image, at ``_IMAGE_AT``, None),
+    the image's shape and dtype; the child puts them together again (:meth:`_RingReader.frames`)."""
 
-    __slots__ = ("at", "cls", "state", "index", "shape", "dtype")
+    __slots__ = ("at", "cls", "state", "shape", "dtype")
 
-    def __init__(self, at: int, cls: type, state: tuple, index: int, shape: tuple, dtype: str) -> None:
-        self.at, self.cls, self.state, self.index, self.shape, self.dtype = at, cls, state, index, shape, dtype
+    def __init__(self, at: int, cls: type, state: tuple, shape: tuple, dtype: str) -> None:
+        self.at, self.cls, self.state, self.shape, self.dtype = at, cls, state, shape, dtype
 
     def __reduce__(self) -> tuple:
-        return _PixelsInRing, (self.at, self.cls, self.state, self.index, self.shape, self.dtype)
+        return _PixelsInRing, (self.at, self.cls, self.state, self.shape, self.dtype)
 
 
 _FRAME_FIELDS = tuple(f.name for f in dataclasses.fields(M.SonarFrame))
@@ -668,7 +668,7 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
         self._head += need
         state = list(_frame_state(frame))
         state[_IMAGE_AT] = None
-        return _PixelsInRing(at, type(frame), tuple(state), _IMAGE_AT, image.shape, image.dtype.str)
+        return _PixelsInRing(at, type(frame), tuple(state), image.shape, image.dtype.str)
 
     def health(self, t: float, health: dict) -> None:
         """The link health, recorded when a flag (stale, connected, detail) changes."""
@@ -960,7 +960,7 @@ class _RingReader:
         for s in samples:
             if type(s) is _PixelsInRing:
                 state = list(s.state)
-                state[s.index] = self.pixels.pop(s.at).view(np.dtype(s.dtype)).reshape(s.shape)
+                state[_IMAGE_AT] = self.pixels.pop(s.at).view(np.dtype(s.dtype)).reshape(s.shape)
                 frame = copyreg.__newobj__(s.cls)
                 frame.__setstate__(tuple(state))
                 s = frame
