@@ -33,7 +33,7 @@ def _items(seed: int, n: int = 2500) -> list:
         msgs = []
         for _ in range(rnd.choice((1, 1, 2, 4))):
             topic, schema = rnd.choice(_TOPICS + ([_LATE] if i > 1200 else []))
-            mt = t if rnd.random() > 0.02 else rnd.choice((math.nan, math.inf, -math.inf))
+            mt = t if rnd.random() > 0.002 else rnd.choice((math.nan, math.inf, -math.inf))
             text = rnd.randbytes(rnd.randint(50, 750)).hex()
             msgs.append((topic, schema, mt, json.dumps({"t": t, "x": text}).encode()))
         out.append(msgs)

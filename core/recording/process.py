@@ -947,6 +947,8 @@ class _RingReader:
         self._sigs: dict[int, tuple] = {}
         self._ticks: dict[tuple, str | None] = {}   # a tick's message template, by its key
         self._polls: dict[tuple, tuple | None] = {}   # a poll's messages' templates, by its key
+        self._rows: dict[tuple, tuple | None] = {}    # a tick's and its poll's, by their key
+        self._keys: dict[int, Any] = {}               # ... and the key's getter, by the samples' classes
         self._bool_at: dict[int, tuple] = {}
         self.pixels: dict[int, np.ndarray] = {}   # a frame's pixels read, by where they were
 
@@ -1048,7 +1050,7 @@ class _RingReader:
         """The messages of a poll whose samples' classes are the name ``sig``, ``armed``, its
         samples' bool fields ``bools``: the poll's text (a ``%r`` for its t) and each
         sample's topic, schema, text (a ``%r`` for each float field) and where its t and its
-        floats are among the row's numbers. From :func:`core.recording.build.poll_bytes`
+        floats are among the row's numbers (a getter of them, and their indices). From :func:`core.recording.build.poll_bytes`
         and :func:`core.recording.codec.sample_bytes` of samples holding a mark for each
         float, as ``item_messages`` writes them; None where a mark's text cannot be told from
         the rest, or a class has no topic (the samples then, as before)."""
@@ -1070,9 +1072,47 @@ class _RingReader:
                 return None
             out.append((f"{S.INPUT}/{S.SAMPLE_TOPICS[name]}", S.SAMPLE_SCHEMAS[name],
                         text.replace("%", "%%").replace(f_text, "%r"), i + names.index("t"),
-                        operator.itemgetter(*floats, -1)))   # (-1: at least two, a tuple)
+                        operator.itemgetter(*floats, -1), floats))   # (-1: at least two, a tuple)
             i += k
         return poll.replace("%", "%%").replace(f_text, "%r"), out
+
+    def _row_template(self, key: tuple) -> tuple | None:
+        """The messages of a ring's tick row and its poll, all in one ``%`` format: the poll's,
+        its samples' and the tick's templates (:meth:`_poll_template`, :meth:`_tick_template`)
+        joined by a NUL (which JSON text never holds raw: the encoder escapes it), with a getter
+        of the row's numbers (the tick's 36, then the poll's fields) in the order the text
+        holds them, a getter of each message's core time, and the messages' topics and
+        schemas. ``key``: the row's mode, errors' keys, estimate present, valid, errors None,
+        samples' classes, armed and the samples' bool fields (:meth:`read`). None where either
+        template is (the parts' own ways then)."""
+        m, ek, has_est, valid, none, sig, armed, *bools = key
+        none, sig, has_est = int(none), int(sig), has_est != 0.0
+        tick = self._tick_template((m, ek, has_est, valid != 0.0 if has_est else False, none))
+        poll = self._poll_template(sig, armed != 0.0, tuple(b != 0.0 for b in bools))
+        if tick is None or poll is None:
+            return None
+        poll_text, samples = poll
+        texts = [poll_text, *(x[2] for x in samples), tick]
+        if any("\x00" in x for x in texts):
+            return None
+        at = _TICK_HEAD.size // 8   # the poll's fields follow the tick's numbers
+        order = [34] + [at + i for x in samples for i in x[5]]
+        order += [1, *range(4, 9), *(range(10, 23) if has_est else ()), *range(24, 28),
+                  *(28 + i for i in range(4) if not none >> i & 1)]
+        return ("\x00".join(texts), operator.itemgetter(*order),
+                operator.itemgetter(34, *(at + x[3] for x in samples), 1),
+                (S.POLL_TOPIC, *(x[0] for x in samples), S.TICK_TOPIC),
+                (S.POLL_SCHEMA, *(x[1] for x in samples), S.TICK_SCHEMA))
+
+    def _row_keys(self, sig: int) -> Any:
+        """The getter of :meth:`_row_template`'s key from a tick row with its poll of the
+        samples' classes ``sig`` (the tick's numbers, then the poll's fields)."""
+        got = self._keys.get(sig)
+        if got is None:
+            at = _TICK_HEAD.size // 8
+            got = self._keys[sig] = operator.itemgetter(2, 3, 9, 23, 32, 33, 35,
+                                                        *(at + i for i in self._bools(sig)))
+        return got
 
     def _poll_msgs(self, sig: int, at: int, t: float, armed: bool) -> list | None:
         """The messages ``(topic, schema, t, data)`` of a poll in the ring (samples' classes the
@@ -1093,7 +1133,7 @@ class _RingReader:
         vals = (*vals, 0.0)
         msgs = [(S.POLL_TOPIC, S.POLL_SCHEMA, t, (poll % t).encode())]
         msgs += [(topic, schema, vals[ti], (text % get(vals)[:-1]).encode())
-                 for topic, schema, text, ti, get in samples]
+                 for topic, schema, text, ti, get, _ in samples]
         return msgs
 
     def _poll_item(self, sig: int, at: int, t: float, armed: bool) -> tuple:
@@ -1130,6 +1170,21 @@ class _RingReader:
                     v = _TICK_HEAD.unpack_from(mm, off)
                     sig, pt, armed, at = int(v[33]), v[34], v[35] != 0.0, off + _TICK_HEAD.size
                     tail += _TICK_HEAD.size
+                    if sig >= 0:   # a tick with its poll (nearly every row): one format of the two
+                        fields = self._layout(sig)[0]
+                        row = v + fields.unpack_from(mm, at)
+                        key = self._row_keys(sig)(row)
+                        spec = self._rows.get(key, False)
+                        if spec is False:
+                            spec = self._rows[key] = self._row_template(key)
+                        if spec is not None and _isfinite(sum(row)):   # (a NaN or an infinity: the sum is one)
+                            text, get, times, topics, schemas = spec
+                            msgs += zip(topics, schemas, times(row), (text % get(row)).encode().split(b"\x00"))
+                            ends.append(len(msgs) - 1)   # the poll's item, then the tick's
+                            ends.append(len(msgs))
+                            last_t = v[1]
+                            tail += fields.size
+                            continue
                 else:
                     _, sig, pt, armed = _POLL_HEAD.unpack_from(mm, off)
                     sig, armed, at = int(sig), armed != 0.0, off + _POLL_HEAD.size

@@ -550,35 +550,57 @@ class McapRecorder(LoopPaced, FrameSelection, EngineRecorder):
             raise RuntimeError("write_encoded: a lossless recorder's, after its first item")
         wall, t0 = self._anchor
         self._seq_at = self._seq
-        channels, last = self._channels, self._last_ns
-        cids, nss, ts, datas, done = [], [], [], [], 0
+        channels = self._channels
         try:
-            for topic, schema, t, data in msgs:
-                cid = channels.get(topic)
-                if cid is None:   # a new channel: its record after the messages before it
-                    done = self._add_encoded(cids, nss, ts, datas, done)
-                    cids, nss, ts, datas = [], [], [], []
-                    cid = self._channel(topic, schema)
-                try:   # _log_ns's: the anchor's wall clock plus core time; none finite: the one before's
-                    ns = wall + round((t - t0) * 1e9)
+            # nearly every batch: its channels known, its core times finite (its log times >= 0):
+            # each column in one go
+            topics, schemas, ts, datas = zip(*msgs)
+            cids = list(map(channels.get, topics))
+            nss = None
+            if None not in cids:
+                try:   # _log_ns's: the anchor's wall clock plus core time
+                    nss = [wall + round((t - t0) * 1e9) for t in ts]
                 except (ValueError, OverflowError, TypeError):
-                    ns = last
-                else:
-                    if ns < 0:
-                        ns = 0
-                    last = ns
-                cids.append(cid)
-                nss.append(ns)
-                ts.append(t)
-                datas.append(data)
-            self._last_ns = last
-            self._add_encoded(cids, nss, ts, datas, done)
+                    pass
+            if nss is not None and min(nss) >= 0:
+                self._last_ns = nss[-1]
+                self._add_encoded(cids, nss, list(ts), list(datas), 0)
+            else:
+                self._encoded_each(msgs)
         except OSError as exc:   # the file cannot be written (a full disk): the recording stops
             self._fail(exc)
             at = self._seq - self._seq_at   # the messages of this batch in the chunk lost with it
             self._dropped_writer += len(ends) - bisect.bisect_right(ends, at - 1)
 
     _seq_at = 0   # the sequence number of the batch's first message (write_encoded)
+
+    def _encoded_each(self, msgs: list) -> None:
+        """:meth:`write_encoded` message by message: a batch with a channel not yet registered
+        (its record goes in after the messages before it) or a time no log time is taken of
+        (none finite: the one before's, as :meth:`_log_ns` has it; before the start: 0)."""
+        wall, t0 = self._anchor
+        channels, last = self._channels, self._last_ns
+        cids, nss, ts, datas, done = [], [], [], [], 0
+        for topic, schema, t, data in msgs:
+            cid = channels.get(topic)
+            if cid is None:   # a new channel: its record after the messages before it
+                done = self._add_encoded(cids, nss, ts, datas, done)
+                cids, nss, ts, datas = [], [], [], []
+                cid = self._channel(topic, schema)
+            try:
+                ns = wall + round((t - t0) * 1e9)
+            except (ValueError, OverflowError, TypeError):
+                ns = last
+            else:
+                if ns < 0:
+                    ns = 0
+                last = ns
+            cids.append(cid)
+            nss.append(ns)
+            ts.append(t)
+            datas.append(data)
+        self._last_ns = last
+        self._add_encoded(cids, nss, ts, datas, done)
 
     def _add_encoded(self, cids: list, nss: list, ts: list, datas: list, done: int) -> int:
         """:meth:`write_encoded`'s messages (channels, log times, core times, data) into the
