@@ -26,7 +26,9 @@ the Footer and the magic again.
 from __future__ import annotations
 
 import struct
+import sys
 import zlib
+from array import array
 from bisect import bisect_right
 from collections import Counter
 from itertools import accumulate, repeat
@@ -49,6 +51,11 @@ _CHUNK = struct.Struct("<QQQI")
 _STATISTICS = struct.Struct("<QHIIIIQQ")
 _SUMMARY_OFFSET = struct.Struct("<BQQ")
 _CHANNEL_COUNT = struct.Struct("<HQ")
+#: a MessageIndex record's head (opcode, length, channel id, its entries' byte length) and a
+#: ChunkIndex's offset of one (channel id, offset)
+_INDEX_HEAD = struct.Struct("<BQHI")
+_CHANNEL_AT = struct.Struct("<HQ")
+_BIG_ENDIAN = sys.byteorder != "little"
 
 
 def _string(s: str) -> bytes:
@@ -317,20 +324,25 @@ class ChunkedWriter:
             rank = {c: i for i, c in enumerate(order)}
             by = sorted(range(len(cids)), key=list(map(rank.__getitem__, cids)).__getitem__)
             times, offs = list(map(times.__getitem__, by)), list(map(offs.__getitem__, by))
+        # every entry (log time, offset) of the chunk as uint64 LE, grouped so: each channel's
+        # MessageIndex a slice of them
+        entries = [0] * (2 * len(cids))
+        entries[0::2] = times
+        entries[1::2] = offs
+        packed = array("Q", entries)
+        if _BIG_ENDIAN:   # pragma: no cover - the records are little-endian
+            packed.byteswap()
+        packed = packed.tobytes()
         per = Counter(cids)
         first = 0
         for cid in order:
-            n = per[cid]
-            entries = [0] * (2 * n)
-            entries[0::2] = times[first:first + n]
-            entries[1::2] = offs[first:first + n]
+            n = 16 * per[cid]
+            rec = _INDEX_HEAD.pack(MESSAGE_INDEX, 6 + n, cid, n) + packed[first:first + n]
             first += n
-            rec = _OP_LEN.pack(MESSAGE_INDEX, 6 + 16 * n) + _U16.pack(cid) + _U32.pack(16 * n) \
-                + struct.pack(f"<{2 * n}Q", *entries)
-            offsets.append(_U16.pack(cid) + _U64.pack(at))
+            offsets.append(_CHANNEL_AT.pack(cid, at))
             at += len(rec)
             self._data.append(rec)
-            counts[cid] = counts.get(cid, 0) + n
+            counts[cid] = counts.get(cid, 0) + n // 16
         index_len = at - index_at
         self._write_data()
         offs_rec = b"".join(offsets)
