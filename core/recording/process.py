@@ -901,10 +901,11 @@ class _ChildRecorder(_McapRecorder):
         self._write_item(item)   # here, in this process' one thread (no writer thread to wake)
 
     def _free(self, n: int) -> None:
+        """``n`` frames written (or dropped): told with the next report (at least every
+        ``STATUS_S``; the loop waits on the ring's room, not on these)."""
         if n:
             with self._report_lock:
                 self._freed += n
-            self.report(force=True)
 
     def _handle(self, item: tuple, X: Any) -> None:
         try:
