@@ -92,3 +92,26 @@ def test_a_disk_full_inside_a_batch_stops_the_recording_as_item_by_item_writing_
     assert got["failure"].startswith("recording stopped: disk full (ENOSPC) writing FILE; last good sample at t = ")
     assert got["messages_lost"] > 0 and got["records_dropped"] > 500 and got["last_good_t"] > 1.0
     assert a.read_bytes() == b.read_bytes()
+
+
+def test_a_batch_the_writer_cannot_take_is_counted_and_the_recording_goes_on(tmp_path):
+    """A batch holding a message whose data is no bytes (a bug upstream, never the ring's): its
+    items counted dropped and the error kept, as the item path counts a bad record; the next
+    batches are written and the file closes readable, those messages in it."""
+    from core.recording.reader import read_recording
+    items = _items(5, n=40)
+    rec = _ChildRecorder(tmp_path / "bad.mcap", lossless=True)
+    rec._anchor = (1_800_000_000_000_000_000, 0.0)
+    rec.feed(None, ("encoded", items[0][0][2], [(*m, None) for m in items[0]]))
+    bad = [(*items[1][0][:3], None)]
+    rec.write_encoded(bad, [1])
+    assert rec.records_dropped == 1 and rec.error.startswith("TypeError")
+    msgs, ends = [], []
+    for item in items[2:]:
+        msgs += item
+        ends.append(len(msgs))
+    rec.write_encoded(msgs, ends)
+    rec.close()
+    assert rec.failure is None and rec.records_dropped == 1
+    got = read_recording(tmp_path / "bad.mcap")
+    assert got.finished and len(got.messages) == 1 + len(items[0]) + sum(map(len, items[2:]))   # and the transform

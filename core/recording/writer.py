@@ -571,6 +571,9 @@ class McapRecorder(LoopPaced, FrameSelection, EngineRecorder):
             self._fail(exc)
             at = self._seq - self._seq_at   # the messages of this batch in the chunk lost with it
             self._dropped_writer += len(ends) - bisect.bisect_right(ends, at - 1)
+        except Exception as exc:  # noqa: BLE001 - a message the writer cannot take: counted, go on
+            self.error = f"{type(exc).__name__}: {exc}"
+            self._dropped_writer += len(ends) - bisect.bisect_right(ends, self._seq - self._seq_at)
 
     _seq_at = 0   # the sequence number of the batch's first message (write_encoded)
 
@@ -775,7 +778,7 @@ def _latest(ts: list) -> float | None:
             return float(max(ts))
     except TypeError:
         pass
-    return max((float(t) for t in ts if t is not None and math.isfinite(t)), default=None)
+    return max((float(t) for t in ts if isinstance(t, (int, float)) and math.isfinite(t)), default=None)
 
 
 def message_bytes(msg: dict | bytes) -> bytes:
