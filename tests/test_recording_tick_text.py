@@ -108,7 +108,7 @@ def test_a_polls_messages_from_its_row_are_those_of_its_samples():
     time and bytes, are ``item_messages``' of the poll with its samples."""
     import struct
     from core import messages as M
-    from core.recording.writer import item_messages
+    from core.recording.writer import item_messages, message_bytes
     r = _reader()
     r._sigs, r._polls, r._bool_at = {}, {}, {}
     sigs = {10: (M.DvlSample, M.GyroSample, M.AttitudeSample, M.DepthSample),
@@ -120,9 +120,69 @@ def test_a_polls_messages_from_its_row_are_those_of_its_samples():
         samples, row = _poll_row(rnd, sigs[sig], finite=i % 5 != 0)
         r.mm = struct.pack(f"<{len(row)}d", *row)
         t, armed = rnd.uniform(0.0, 300.0), rnd.random() < 0.5
-        item = r._poll_item(sig, 0, t, armed)
-        encoded += item[0] == "encoded"
+        msgs = r._poll_msgs(sig, 0, t, armed)
         want = list(item_messages(("poll", t, armed, tuple(samples), 0, 0), lambda t: 0))
-        got = list(item_messages(item, lambda t: 0))
-        assert [(*m[:2], repr(m[2]), *m[3:]) for m in got] == [(*m[:2], repr(m[2]), *m[3:]) for m in want]
+        if msgs is None:   # not all finite: the poll goes with its samples, rebuilt from the row
+            msgs = list(item_messages(("poll", t, armed, r._samples(sig, 0), 0, 0), lambda t: 0))
+            assert [(*m[:2], repr(m[2]), message_bytes(m[3])) for m in msgs] == [
+                (*m[:2], repr(m[2]), message_bytes(m[3])) for m in want]
+            continue
+        encoded += 1
+        assert [(*m[:2], repr(m[2]), m[3]) for m in msgs] == [(*m[:2], repr(m[2]), m[3]) for m in want]
     assert 1000 <= encoded < 1500   # the finite ones written from templates, the rest as before
+
+
+class _Taken:
+    """A child's recorder that keeps what the ring reader hands it, as the messages' topic,
+    schema, time and bytes (a batch's and an item's alike)."""
+
+    _tf_done, _closed = True, False
+
+    def __init__(self) -> None:
+        from core.recording.process import _EngineTime
+        self.engine_t, self.got = _EngineTime(), []
+
+    def write_encoded(self, msgs: list, ends: list) -> None:
+        assert ends[-1] == len(msgs) and ends == sorted(ends)
+        self.got += [(m[0], m[1]["title"], repr(m[2]), m[3]) for m in msgs]
+
+    def feed(self, ns, item) -> None:
+        from core.recording.writer import item_messages, message_bytes
+        self.got += [(m[0], m[1]["title"], repr(m[2]), message_bytes(m[3]))
+                     for m in item_messages(item, lambda t: 0)]
+
+
+def test_a_tick_row_with_its_poll_read_from_the_ring_gives_its_parts_messages():
+    """Ticks with their polls in a ring (finite and not, four sample layouts, modes and errors'
+    keys whose names hold marks): what ``read`` writes, a row's poll and tick in one format,
+    is topic for topic, time for time and byte for byte the poll's messages from its samples
+    (``item_messages``) and json.dumps of the tick's record."""
+    import struct
+    from core import messages as M
+    from core.recording import schemas as S
+    from core.recording.process import _RING_AT, _RingReader as R
+    from core.recording.writer import item_messages, message_bytes
+    r = _reader()
+    r._sigs, r._polls, r._bool_at, r._rows, r._keys, r.pixels = {}, {}, {}, {}, {}, {}
+    sigs = {10: (M.DvlSample, M.GyroSample, M.AttitudeSample, M.DepthSample),
+            11: (M.GyroSample, M.GyroSample), 12: (M.DepthSample,), 13: (M.AttitudeSample, M.GyroSample)}
+    r.names.update(sigs)
+    rnd, records, want = random.Random(17), [], []
+    for i in range(800):
+        sig = 10 + i % 4
+        finite = i % 7 != 0
+        mode, keys = ((0, 1), (2, 3), (4, 1), (0, 5))[i // 4 % 4]
+        v = list(_row(rnd, mode=mode, keys=keys, finite=finite or rnd.random() < 0.5))
+        samples, prow = _poll_row(rnd, sigs[sig], finite=finite)
+        pt, armed = rnd.uniform(0.0, 300.0), rnd.random() < 0.5
+        v[33:36] = [float(sig), pt, 1.0 if armed else 0.0]
+        records.append(_TICK_HEAD.pack(*v) + struct.pack(f"<{len(prow)}d", *prow))
+        want += [(m[0], m[1]["title"], repr(m[2]), message_bytes(m[3]))
+                 for m in item_messages(("poll", pt, armed, tuple(samples), 0, 0), lambda t: 0)]
+        want.append((S.TICK_TOPIC, S.TICK_SCHEMA["title"], repr(v[1]), _expected(tuple(v))))
+    ring = b"".join(records)
+    r.mm, r.size, r.tail, r.rec = bytearray(_RING_AT) + bytearray(ring) + bytearray(8), 1 << 30, 0, _Taken()
+    R.read(r, len(ring))
+    assert r.rec.got == want
+    made = [x for x in r._rows.values() if x is not None]
+    assert made and None in r._rows.values()   # rows written in one format, and names that could not be

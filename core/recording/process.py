@@ -1137,15 +1137,6 @@ class _RingReader:
                  for topic, schema, text, ti, get, _ in samples]
         return msgs
 
-    def _poll_item(self, sig: int, at: int, t: float, armed: bool) -> tuple:
-        """The item of a poll in the ring: its messages already encoded (``("encoded", t,
-        messages)``, :meth:`_poll_msgs`) where all of its numbers are finite; else the poll
-        with its samples (:meth:`_samples`), as before."""
-        msgs = self._poll_msgs(sig, at, t, armed)
-        if msgs is not None:
-            return ("encoded", t, [(*m, None) for m in msgs])
-        return ("poll", t, armed, self._samples(sig, at), 0, 0)
-
     def _bools(self, sig: int) -> tuple:
         """Where the bool fields of the poll's samples are among its row's numbers."""
         got = self._bool_at.get(sig)
