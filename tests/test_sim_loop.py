@@ -256,19 +256,23 @@ def test_a_lockstep_step_in_one_compiled_call_is_the_physics_and_sensors_called_
     fused = simulator_mod.step_ticks_nb
 
     def counted(*a):
-        r = fused(*a)
+        r = (fused if one_call[0] else physics_only)(*a)
         calls[0] += 1
         calls[1] += r[3] >= 0
         return r
-    monkeypatch.setattr(simulator_mod, "step_ticks_nb", counted)
 
-    def run(one_call: bool):
+    def physics_only(buf, Wv, k0, n, faces, posts, rows, *sensors):
+        # the physics kernel alone, the sensors' samples left to the step's own second call
+        return (*simulator_mod.rk4_ticks_nb(buf, Wv, k0, n, faces, posts, rows), -1, 0, -1)
+    monkeypatch.setattr(simulator_mod, "step_ticks_nb", counted)
+    one_call = [True]
+
+    def run(one: bool):
+        one_call[0] = one
         sim, link, _ = build(parse_scenario(PAPER_WAVES, "t", "t.toml"), 5, "fix")
         sim.arm()
         states, samples = [], []
         for i in range(1500):
-            if not one_call:
-                sim._rows = np.empty((3, 12))   # a step of 2 in rows of 3: the two calls
             sim.set_tau(np.array([30.0 + 10.0 * math.sin(0.05 * i), 0.0, 3.0, -2.0 * sim.eta[5]]))
             sim.step(2)
             states.append(sim._model.x.copy())
@@ -277,9 +281,9 @@ def test_a_lockstep_step_in_one_compiled_call_is_the_physics_and_sensors_called_
 
     one, x1, s1 = run(True)
     assert calls[0] == 1500 and 300 < calls[1] < 1500     # some steps near the wall: two calls
-    calls[0] = 0
+    calls[:] = [0, 0]
     two, x2, s2 = run(False)
-    assert calls[0] == 0
+    assert calls == [1500, 0]                              # the sensors never in the first call
     assert one.contact_ticks == two.contact_ticks > 500
     assert np.array_equal(x1, x2)
     assert sum(type(s).__name__ == "GyroSample" for s in s1) > 600          # > two noise blocks
