@@ -536,9 +536,11 @@ class Simulator:
         buf, Wv = model._buf, model.Wv
         k_first, done_all = model.k + 1, 0    # the ticks done, their states in rows[:done_all]
         sensors = self.sensors
-        if sensors is not None and n and sensors._world is self.world:
+        if sensors is not None and n:
             # the physics ticks and, when nothing stopped them, the sensors' samples in one
             # compiled call (step_ticks_nb; the lockstep's every step)
+            if sensors._world is not self.world:
+                sensors.set_world(self.world)
             if rows.shape[0] != n:            # (step(1) in tests: the first n rows)
                 rows = rows[:n]
             k = model.k

@@ -291,6 +291,37 @@ def test_a_lockstep_step_in_one_compiled_call_is_the_physics_and_sensors_called_
     assert [repr(s) for s in s1] == [repr(s) for s in s2]
 
 
+def test_a_step_after_the_world_is_replaced_reads_the_new_floor_in_the_compiled_step(monkeypatch):
+    """A simulator whose world is replaced (the floor 40 m -> 25 m) samples its DVL's
+    altitude on the new floor from the next step on, the sensors still in the compiled
+    step's own call (SensorSuite.set_world, not the two kernels apart)."""
+    import sim.simulator as simulator_mod
+    sampled = []
+    fused = simulator_mod.step_ticks_nb
+
+    def counted(*a):
+        r = fused(*a)
+        sampled.append(r[3] >= 0)
+        return r
+    monkeypatch.setattr(simulator_mod, "step_ticks_nb", counted)
+    sim = Simulator(make_params(), World((Wall((30.0, 0.0), 0.0),), 40.0), [0, 0, 10.0, 0, 0, 0],
+                    np.zeros(6), 2, sonar_config=False)
+
+    def altitudes(steps: int) -> list[float]:
+        out = []
+        for _ in range(steps):
+            sim.step(2)
+            out += [s.altitude for s in sim.drain() if type(s).__name__ == "DvlSample"]
+        return out
+
+    before = altitudes(50)
+    sim.world = World(sim.world.walls, 25.0)
+    after = altitudes(50)
+    assert (len(before), len(after)) == (6, 5) and all(abs(a - 30.0) < 0.1 for a in before)
+    assert all(abs(a - 15.0) < 0.1 for a in after)
+    assert len(sampled) >= 100 and all(sampled)
+
+
 def test_a_step_that_would_leave_the_valid_range_keeps_the_ticks_before_it_and_their_samples():
     """A pitch moment driving theta to the J2 singularity: a step of 50 ticks stops at the tick
     that would leave the valid range (FloatingPointError, nothing of that tick applied), with
