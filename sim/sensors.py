@@ -457,6 +457,7 @@ class SensorSuite:
         self._out = np.empty((16, _ROW))
         self._m = 0                                 # the rows of the last call
         self._world: World | None = None           # the world whose floor and waves st holds
+        self._head = False                          # st[_HEAD] as a bool (set_world)
         self._waves_key: Any = None
         self._waves: Any = None
 
@@ -534,7 +535,7 @@ class SensorSuite:
         samples read from now on (:meth:`sample_ticks` calls it when its world changes)."""
         self._world = world
         self._st[_FLOOR] = float(world.floor_depth)
-        self._st[_HEAD] = self.config.depth_wave_pressure and world.waves is not None
+        self._st[_HEAD] = self._head = self.config.depth_wave_pressure and world.waves is not None
 
     def samples_after(self, k0: int, dt_ms: int, rows: np.ndarray, i: int, m: int,
                       short: int) -> list[Sample]:
@@ -562,7 +563,7 @@ class SensorSuite:
                                           out, i, m)
         self._m = m
         samples = []
-        append, head = samples.append, self._st[_HEAD] != 0.0
+        append, head = samples.append, self._head
         for r in out[:m].tolist():              # the sample objects of the rows
             j = r[0]
             if j == 1.0:

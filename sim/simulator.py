@@ -41,8 +41,8 @@ from core.fossen import SONAR_LEVER_ARM
 from core.messages import SonarDetection, SonarFrame, WallTruth
 from numba import njit
 
-from sim.dynamics import (ACTUATED, HULL_STATIONS, P_VC, VehicleModel, J1, near_obstacle_nb,
-                          rk4_ticks_nb)
+from sim.dynamics import (ACTUATED, B_TAU, HULL_STATIONS, P_VC, VehicleModel, J1,
+                          near_obstacle_nb, rk4_ticks_nb)
 from sim.sensors import sensor_ticks_nb
 from sim.params import make_params
 from sim.waves import WaveComponents
@@ -96,8 +96,35 @@ class ThrusterShape:
         return out * np.asarray(self.gain)
 
 
-#: no axis saturated (X, Y, Z, N)
-_UNSATURATED = (False, False, False, False)
+#: the command's array (``Simulator._cmd``, float64): the last command given X, Y, Z, N
+#: [_C_IN:+4] (N, N m), tau_max [_C_MAX:+4], 1.0 while it waits to be clipped and held
+#: [_C_NEW], the held command after the clip [_C_HELD:+4] and its axes saturated [_C_SAT:+4]
+#: (1.0 or 0.0)
+_C_IN, _C_MAX, _C_NEW, _C_HELD, _C_SAT = 0, 4, 8, 9, 13
+_C_SIZE = 17
+
+
+@njit(cache=True)
+def clip_command_nb(cmd, tau6):  # pragma: no cover - compiled
+    """The command waiting in ``cmd`` (:data:`_C_IN` ...) clipped per axis to +-tau_max and
+    held: ``cmd[_C_HELD:+4]`` the command clipped (np.clip's max-then-min: within its bound
+    an axis is its command itself), ``cmd[_C_SAT:+4]`` 1.0 where the command exceeded the
+    bound (|command| > tau_max), and ``tau6`` (6,) the ideal thrusters' target: X, Y, Z, N
+    at :data:`sim.dynamics.ACTUATED` (0, 1, 2, 5), K and M unactuated (0). The command no
+    longer waits. :func:`step_ticks_nb` calls it before its ticks; :meth:`Simulator.
+    _settle` from Python (the thruster shape or a fault, a reader of the command)."""
+    for a in range(4):
+        v = cmd[_C_IN + a]
+        m = cmd[_C_MAX + a]
+        cmd[_C_HELD + a] = -m if v < -m else (m if v > m else v)
+        cmd[_C_SAT + a] = 1.0 if abs(v) > m else 0.0
+    tau6[0] = cmd[_C_HELD]
+    tau6[1] = cmd[_C_HELD + 1]
+    tau6[2] = cmd[_C_HELD + 2]
+    tau6[3] = 0.0
+    tau6[4] = 0.0
+    tau6[5] = cmd[_C_HELD + 3]
+    cmd[_C_NEW] = 0.0
 
 
 def _floats4(v: Any) -> list[float]:
@@ -130,9 +157,11 @@ def _obstacles(world: World, radius_m: float, half_axis_m: float) -> tuple:
 
 
 @njit(cache=True)
-def step_ticks_nb(buf, Wv, k0, n, faces, posts, rows, dt_ms, st, sched, noise, out):  # pragma: no cover - compiled
-    """A step's ``n`` physics ticks and its sensors' samples in one compiled call
-    (:meth:`Simulator.step`): :func:`sim.dynamics.rk4_ticks_nb` from tick ``k0``, and when
+def step_ticks_nb(cmd, buf, Wv, k0, n, faces, posts, rows, dt_ms, st, sched, noise, out):  # pragma: no cover - compiled
+    """A step's command, its ``n`` physics ticks and its sensors' samples in one compiled
+    call (:meth:`Simulator.step`): a command waiting in ``cmd`` clipped and held
+    (:func:`clip_command_nb`, the thrust target in ``buf``'s tau6), then
+    :func:`sim.dynamics.rk4_ticks_nb` from tick ``k0``, and when
     it did every tick without coming near an obstacle or failing (nothing to resolve
     between the ticks), :func:`sim.sensors.sensor_ticks_nb` on their states ``rows`` ((n, 12))
     at ticks ``k0 + 1``, ... (``st``, ``sched``, ``noise``, ``out``: the sensor suite's
@@ -147,6 +176,8 @@ def step_ticks_nb(buf, Wv, k0, n, faces, posts, rows, dt_ms, st, sched, noise, o
         written and why it stopped (-1: all done), or (-1, 0, -1) when the sensors were
         not sampled.
     """
+    if cmd[_C_NEW] != 0.0:
+        clip_command_nb(cmd, buf[B_TAU:B_TAU + 6])
     done, near, failed = rk4_ticks_nb(buf, Wv, k0, n, faces, posts, rows)
     if done != n or near or failed:
         return done, near, failed, -1, 0, -1
@@ -249,7 +280,6 @@ class Simulator:
         self.dt = self._model.dt
         self.dt_ms = self._model.dt_ms
         self._tau_max = np.asarray(self.params["tau_max"], dtype=float)
-        self._tau_max_f = self._tau_max.tolist()
         if thrusters is not None and not isinstance(thrusters, ThrusterShape):
             raise ValueError(f"thrusters: expected ThrusterShape, got {type(thrusters).__name__}")
         thrusters = thrusters or ThrusterShape()
@@ -258,9 +288,10 @@ class Simulator:
             thrusters = dataclasses.replace(thrusters, gain=tuple(g * gain for g in thrusters.gain))
         self.thrusters = thrusters
         self._thr_ideal = self.thrusters.ideal
-        self._tau_cmd = [0.0, 0.0, 0.0, 0.0]       # the held command after saturation
+        #: the command given, waiting and held, and its saturation flags (:data:`_C_IN` ...)
+        self._cmd = np.zeros(_C_SIZE)
+        self._cmd[_C_MAX:_C_MAX + 4] = self._tau_max
         self._armed = False
-        self._saturated = (False, False, False, False)
 
         from sim.fidelity import check_fidelity
         self.fidelity = check_fidelity(fidelity, "fidelity")
@@ -369,6 +400,7 @@ class Simulator:
     @property
     def nu_dot(self) -> np.ndarray:
         """Body acceleration d nu / dt at the current state and command (6,)."""
+        self._settle()
         return self._model.derivative()[6:12]
 
     @property
@@ -376,22 +408,26 @@ class Simulator:
         """Thrust actually produced in X, Y, Z (N), N (N m) (after the lag), shape (4,)."""
         if self._model.thruster_lag:
             return self._model.x[12:16].copy()
+        self._settle()
         return self._model.tau6[list(ACTUATED)].copy()
 
     @property
     def tau_command(self) -> np.ndarray:
         """Held command after saturation and the arm state, X, Y, Z, N, shape (4,)."""
-        return np.array(self._tau_cmd)
+        self._settle()
+        return self._cmd[_C_HELD:_C_HELD + 4].copy()
 
     @property
     def saturated(self) -> np.ndarray:
         """The axes X, Y, Z, N whose last command exceeded ``tau_max`` (bool, shape (4,))."""
-        return np.array(self._saturated, dtype=bool)
+        self._settle()
+        return self._cmd[_C_SAT:_C_SAT + 4] != 0.0
 
     @property
     def thrust_target(self) -> np.ndarray:
         """What the thrusters are driven towards (command through :class:`ThrusterShape`),
         before the lag, shape (4,)."""
+        self._settle()
         return self._model.tau6[list(ACTUATED)].copy()
 
     def sonar_pose(self) -> np.ndarray:
@@ -434,15 +470,17 @@ class Simulator:
     def disarm(self) -> None:
         """Disarm: command and produced thrust are zeroed at once (thrusters unpowered)."""
         self._armed = False
-        self._tau_cmd = [0.0, 0.0, 0.0, 0.0]
-        self._saturated = (False, False, False, False)
+        self._cmd[_C_NEW:] = 0.0              # nothing waits, nothing held or saturated
         self._model.reset_thrust()
 
     def set_tau(self, tau4) -> None:
         """Set the X, Y, Z (N), N (N m) command, held from the next tick.
 
         Saturated per axis to ``tau_max`` before integration, then shaped by
-        :attr:`thrusters`; ignored (zero) while disarmed.
+        :attr:`thrusters`; ignored (zero) while disarmed. Checked here; with the ideal
+        thrusters and no fault it waits in the simulator's command array and is clipped and
+        held in the next step's compiled call (:func:`clip_command_nb`), or at once when
+        something reads it (:attr:`tau_command`, :attr:`saturated`, :attr:`thrust_target`).
 
         Raises
         ------
@@ -455,39 +493,45 @@ class Simulator:
                 X, Y, Z, N = _floats4(v)      # its ValueError
         else:
             X, Y, Z, N = _floats4(tau4)
+        cmd = self._cmd
         if not self._armed:
-            self._tau_cmd = [0.0, 0.0, 0.0, 0.0]
-            self._saturated = _UNSATURATED
+            cmd[_C_NEW:] = 0.0                # held zero, nothing saturated
             return
-        # per axis: the command clipped to +-tau_max (np.clip's max-then-min, on floats); a
-        # command within every bound is itself (the clip changes nothing, no axis saturated)
-        mX, mY, mZ, mN = self._tau_max_f
-        if -mX <= X <= mX and -mY <= Y <= mY and -mZ <= Z <= mZ and -mN <= N <= mN:
-            sat = [X, Y, Z, N]
-            self._saturated = _UNSATURATED
-        else:
-            sat = [min(max(X, -mX), mX), min(max(Y, -mY), mY), min(max(Z, -mZ), mZ),
-                   min(max(N, -mN), mN)]
-            self._saturated = (abs(X) > mX, abs(Y) > mY, abs(Z) > mZ, abs(N) > mN)
-        self._tau_cmd = sat
-        if self._thr_ideal and self._thr_fault is None:
-            aX, aY, aZ, aN = sat
-        else:
-            act = np.asarray(sat) if self._thr_ideal else self.thrusters.apply(np.asarray(sat), self._tau_max)
-            if self._thr_fault is not None:
-                gain, stuck, value = self._thr_fault
-                act = np.where(stuck, value, act * gain)
-            aX, aY, aZ, aN = act.tolist()
-        # the held command (VehicleModel.set_command): X, Y, Z, N on ACTUATED, K and M
-        # unactuated (item by item: a third of a slice assignment's cost)
+        # the command waits in cmd: clip_command_nb clips and holds it, in the compiled step
+        # before its ticks (step_ticks_nb) or here with the thrusters' shape or a fault
+        cmd[0] = X
+        cmd[1] = Y
+        cmd[2] = Z
+        cmd[3] = N
+        cmd[_C_NEW] = 1.0
+        if not self._thr_ideal or self._thr_fault is not None:
+            self._settle()
+
+    def _settle(self) -> None:
+        """The waiting command (:meth:`set_tau`) clipped and held now (:func:`clip_command_nb`),
+        then shaped by :attr:`thrusters` and a thruster fault into the thrust target (tau6),
+        for what reads them between a command and the next step, and a step without the
+        compiled call."""
+        cmd = self._cmd
+        if cmd[_C_NEW] == 0.0:
+            return
         tau6 = self._model.tau6
-        tau6[0], tau6[1], tau6[2], tau6[3], tau6[4], tau6[5] = aX, aY, aZ, 0.0, 0.0, aN
+        clip_command_nb(cmd, tau6)
+        if self._thr_ideal and self._thr_fault is None:
+            return
+        sat = cmd[_C_HELD:_C_HELD + 4].copy()
+        act = sat if self._thr_ideal else self.thrusters.apply(sat, self._tau_max)
+        if self._thr_fault is not None:
+            gain, stuck, value = self._thr_fault
+            act = np.where(stuck, value, act * gain)
+        tau6[0], tau6[1], tau6[2], tau6[5] = act.tolist()
 
     # ------------------------------------------------------------------ faults (sim.faults)
     def set_thruster_fault(self, gain=None, stuck=None, value=None) -> None:
         """A thruster fault from the next :meth:`set_tau` on: per axis X, Y, Z, N the produced
         thrust target is ``gain`` x the shaped command, or ``value`` (N, N m) where ``stuck``.
         ``set_thruster_fault()`` clears it."""
+        self._settle()                        # a command given before stays shaped as it was
         if gain is None and stuck is None:
             self._thr_fault = None
             return
@@ -510,8 +554,10 @@ class Simulator:
         before the next; each tick's sensors and sonar are then sampled on its own state (after
         its contact's projection) and time, in tick order, the sensors' of all the ticks in
         one call (they do not act on the physics). When no tick comes near an obstacle (the
-        lockstep's every step but a contact's) the ticks and the sensors' call are one
-        compiled call, :func:`step_ticks_nb`.
+        lockstep's every step but a contact's) the command waiting since :meth:`set_tau`
+        (clipped and held), the ticks and the sensors' call are one compiled call,
+        :func:`step_ticks_nb`, and the samples go out here when no sonar frame is captured or
+        due in the step (else through :meth:`_after_ticks`).
 
         Raises
         ------
@@ -526,6 +572,7 @@ class Simulator:
         model = self._model
         if not self._armed:
             model.tau6[:] = 0.0
+            self._cmd[_C_NEW] = 0.0           # (disarmed: no command waits)
         ob = self._obstacles                  # (_obstacle_rows, written in place)
         if ob[0] is not self.world or ob[1] != (self.hull_radius_m, self.hull_half_axis_m):
             ob = self._obstacles = _obstacles(self.world, self.hull_radius_m, self.hull_half_axis_m)
@@ -545,15 +592,28 @@ class Simulator:
                 rows = rows[:n]
             k = model.k
             done, near, failed, i, m, short = step_ticks_nb(
-                buf, Wv, k, n, faces, posts, rows, self.dt_ms, sensors._st, sensors._sched,
-                sensors._noise, sensors._out)
+                self._cmd, buf, Wv, k, n, faces, posts, rows, self.dt_ms, sensors._st,
+                sensors._sched, sensors._noise, sensors._out)
             if i >= 0:                        # every tick done, none near: as below, in short
                 self._in_contact = False
                 model.k = k + n
-                self._after_ticks(k_first, rows, sensors.samples_after(
-                    k_first, self.dt_ms, rows, i, m, short))
+                samples = sensors.samples_after(k_first, self.dt_ms, rows, i, m, short)
+                t_last = (k + n) * self.dt_ms   # the last tick's time, ms
+                pending = self._pending
+                if self.scanner is None and (self.sonar is None or (
+                        t_last < self._next_capture_ms - 1e-9
+                        and not (pending and pending[0][0] <= t_last))):
+                    # no sonar frame captured or due in these ticks: the samples alone
+                    if self._out:
+                        self._out.extend(samples)
+                    else:
+                        self._out = samples
+                    return
+                self._after_ticks(k_first, rows, samples)
                 return
             n, done_all = self._ticks_done(k, n, done, near, failed, rows, 0, k_first)
+        else:
+            self._settle()                    # the command the ticks hold
         while n:
             k = model.k
             done, near, failed = rk4_ticks_nb(buf, Wv, k, n, faces, posts,
@@ -632,17 +692,13 @@ class Simulator:
         ..., whose states' first 12 items are ``rows`` ((n, 12) float64, C-ordered), in tick
         order: the sensors' samples of all of them in one call
         (:meth:`sim.sensors.SensorSuite.sample_ticks`; ``samples``: already made, by the
-        compiled step), a tick's sonar frames after its sensors' samples."""
+        compiled step), a tick's sonar frames after its sensors' samples. (A compiled step
+        without a sonar frame captured or due hands its samples on in :meth:`step`.)"""
         dt_ms, sensors, sonar, out = self.dt_ms, self.sensors, self.sonar, self._out
         if samples is None:
             samples = sensors.sample_ticks(k, dt_ms, rows, self.world) if sensors is not None else []
         n = rows.shape[0]
-        t_last = (k + n - 1) * dt_ms
         pending = self._pending
-        if self.scanner is None and (sonar is None or (
-                t_last < self._next_capture_ms - 1e-9 and not (pending and pending[0][0] <= t_last))):
-            out.extend(samples)               # no sonar frame captured or due in these ticks
-            return
         ends = sensors.tick_ends(n) if sensors is not None else [0] * n
         j, world = 0, self.world
         for i in range(n):

@@ -39,5 +39,5 @@ def test_lockstep_tick_that_raises_leaves_zero_thrust_and_the_vehicle_disarmed()
         run_lockstep(eng, link, 10.0)
     assert eng.t == pytest.approx(3.0)
     assert any(eng.tau != 0.0)                     # the last tick's command was thrust ...
-    assert link.sim._tau_cmd == [0.0] * 4          # ... which no longer stands
+    assert link.sim.tau_command.tolist() == [0.0] * 4          # ... which no longer stands
     assert not link.armed

@@ -261,8 +261,11 @@ def test_a_lockstep_step_in_one_compiled_call_is_the_physics_and_sensors_called_
         calls[1] += r[3] >= 0
         return r
 
-    def physics_only(buf, Wv, k0, n, faces, posts, rows, *sensors):
-        # the physics kernel alone, the sensors' samples left to the step's own second call
+    def physics_only(cmd, buf, Wv, k0, n, faces, posts, rows, *sensors):
+        # the command and the physics kernel alone, the sensors' samples left to the step's
+        # own second call
+        if cmd[simulator_mod._C_NEW]:
+            simulator_mod.clip_command_nb(cmd, buf[dyn.B_TAU:dyn.B_TAU + 6])
         return (*simulator_mod.rk4_ticks_nb(buf, Wv, k0, n, faces, posts, rows), -1, 0, -1)
     monkeypatch.setattr(simulator_mod, "step_ticks_nb", counted)
     one_call = [True]

@@ -106,6 +106,60 @@ def test_a_float64_command_with_a_nan_or_infinity_is_rejected_and_the_thrust_kep
     assert s.tau_command.tolist() == [0.0] * 4 and s.thrust_target.tolist() == [0.0] * 4
 
 
+def test_a_command_held_in_the_compiled_step_is_numpys_clip_and_the_run_of_one_shaped_at_once():
+    """The lockstep's command waits in the simulator's array and is clipped and held in the
+    compiled step (sim.simulator.clip_command_nb in step_ticks_nb): the held command and the
+    saturation flags are numpy's np.clip of it and |tau| > tau_max (within, at and beyond each
+    axis's bound, -0.0), read before or after the step; 400 steps in a current give
+    the states and samples, bit for bit, of a simulator that shapes every command at once in
+    Python (a thruster fault of gain 1 on every axis); a command refused keeps the one waiting;
+    disarmed between a command and the step, zero thrust."""
+    world = World((), 40.0, current=Current(0.3, 45.0))
+
+    def sim() -> Simulator:
+        return Simulator(DEFAULT_PARAMS, world, [0, 0, 10.0, 0, 0, 0], np.zeros(6), 4,
+                         sonar_config=False)
+    fast, shaped = sim(), sim()
+    fast.arm(), shaped.arm()
+    shaped.set_thruster_fault(gain=np.ones(4))          # every command shaped in set_tau
+    tau_max = np.asarray(DEFAULT_PARAMS["tau_max"], float)
+    rng = np.random.default_rng(7)
+    for i in range(400):
+        tau = rng.uniform(-0.3, 0.3, 4) * tau_max
+        if i % 5 == 0:
+            tau[i % 4] = (1.3 if i % 2 else -1.3) * tau_max[i % 4]   # beyond the bound
+        if i % 7 == 0:
+            tau[i % 4] = (1.0 if i % 2 else -1.0) * tau_max[i % 4]   # at the bound
+        if i % 11 == 0:
+            tau[(i + 1) % 4] = -0.0
+        fast.set_tau(tau)
+        shaped.set_tau(tau)
+        if i % 3 == 0:                                   # read before the step (Python's clip)
+            assert fast.tau_command.tolist() == np.clip(tau, -tau_max, tau_max).tolist()
+        fast.step(2)
+        shaped.step(2)
+        assert fast.tau_command.tolist() == np.clip(tau, -tau_max, tau_max).tolist()
+        assert fast.saturated.tolist() == (np.abs(tau) > tau_max).tolist()
+        assert fast.thrust_target.tolist() == shaped.thrust_target.tolist()
+        assert np.array_equal(fast._model.x, shaped._model.x)
+        assert [repr(x) for x in fast.drain()] == [repr(x) for x in shaped.drain()]
+    held = fast.tau_command
+    fast.set_tau(np.array([1.0, 2.0, 3.0, 4.0]))
+    with pytest.raises(ValueError, match="non-finite"):
+        fast.set_tau(np.array([1.0, math.nan, 3.0, 4.0]))
+    fast.step(2)
+    assert fast.tau_command.tolist() == [1.0, 2.0, 3.0, 4.0] != held.tolist()
+    fast.set_tau(np.array([50.0, 10.0, 5.0, 2.0]))
+    fast.disarm()                                        # between the command and the step
+    fast.step(2)
+    assert fast.tau_command.tolist() == [0.0] * 4 and fast.thrust_target.tolist() == [0.0] * 4
+    assert fast.thrust.tolist() == [0.0] * 4
+    fast.set_tau(np.array([50.0, 10.0, 5.0, 2.0]))      # sent while disarmed, then armed
+    fast.arm()
+    fast.step(2)
+    assert fast.thrust_target.tolist() == [0.0] * 4 and fast.thrust.tolist() == [0.0] * 4
+
+
 def test_clock_is_integer_ms_ticks():
     s = _bare(dt=0.02)
     s.step(50_000)

@@ -118,9 +118,9 @@ def test_non_finite_thrust_is_alarmed_and_zero_thrust_sent():
         link, eng, _ = armed_in_a_current(type("Bad", (NaNThrust,), {"bad": bad}), "nan_thrust")
         eng.recorder = Keep()
         run_lockstep(eng, link, 3.9)
-        assert np.any(eng.tau != 0.0) and link.sim._tau_cmd != [0.0] * 4   # thrusting
+        assert np.any(eng.tau != 0.0) and link.sim.tau_command.tolist() != [0.0] * 4   # thrusting
         run_lockstep(eng, link, 1.0)
-        assert eng.tau.tolist() == [0.0] * 4 and link.sim._tau_cmd == [0.0] * 4
+        assert eng.tau.tolist() == [0.0] * 4 and link.sim.tau_command.tolist() == [0.0] * 4
         rec = eng.recorder
         bad_ticks = [r for t, r in zip(rec.tick_t, rec.ticks) if t >= 4.0]
         assert len(bad_ticks) >= 45 and all(r["tau"] == [0.0] * 4 for r in bad_ticks)

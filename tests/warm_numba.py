@@ -63,6 +63,9 @@ def main() -> None:
     eng.command({"op": "arm"})
     run_lockstep(eng, link, 1.0)   # the fix-level sonar's beam geometry (sim/sonar/fixlevel.py)
     sim._near_obstacle(0.0, 0.0)   # the hull's reach test called on its own, as tests call it
+    sim.arm()
+    sim.set_tau(np.zeros(4))
+    sim.tau_command                # the command's clip called on its own (Simulator._settle)
     warm_laws()
     print(f"warm_numba: kernels compiled or loaded from the cache in {time.perf_counter() - t0:.1f} s")
 
