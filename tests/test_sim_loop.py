@@ -256,19 +256,26 @@ def test_a_lockstep_step_in_one_compiled_call_is_the_physics_and_sensors_called_
     fused = simulator_mod.step_ticks_nb
 
     def counted(*a):
-        r = fused(*a)
+        r = (fused if one_call[0] else physics_only)(*a)
         calls[0] += 1
         calls[1] += r[3] >= 0
         return r
-    monkeypatch.setattr(simulator_mod, "step_ticks_nb", counted)
 
-    def run(one_call: bool):
+    def physics_only(cmd, buf, Wv, k0, n, faces, posts, rows, *sensors):
+        # the command and the physics kernel alone, the sensors' samples left to the step's
+        # own second call
+        if cmd[simulator_mod._C_NEW]:
+            simulator_mod.clip_command_nb(cmd, buf[dyn.B_TAU:dyn.B_TAU + 6])
+        return (*simulator_mod.rk4_ticks_nb(buf, Wv, k0, n, faces, posts, rows), -1, 0, -1)
+    monkeypatch.setattr(simulator_mod, "step_ticks_nb", counted)
+    one_call = [True]
+
+    def run(one: bool):
+        one_call[0] = one
         sim, link, _ = build(parse_scenario(PAPER_WAVES, "t", "t.toml"), 5, "fix")
         sim.arm()
         states, samples = [], []
         for i in range(1500):
-            if not one_call:
-                sim._rows = np.empty((3, 12))   # a step of 2 in rows of 3: the two calls
             sim.set_tau(np.array([30.0 + 10.0 * math.sin(0.05 * i), 0.0, 3.0, -2.0 * sim.eta[5]]))
             sim.step(2)
             states.append(sim._model.x.copy())
@@ -277,14 +284,45 @@ def test_a_lockstep_step_in_one_compiled_call_is_the_physics_and_sensors_called_
 
     one, x1, s1 = run(True)
     assert calls[0] == 1500 and 300 < calls[1] < 1500     # some steps near the wall: two calls
-    calls[0] = 0
+    calls[:] = [0, 0]
     two, x2, s2 = run(False)
-    assert calls[0] == 0
+    assert calls == [1500, 0]                              # the sensors never in the first call
     assert one.contact_ticks == two.contact_ticks > 500
     assert np.array_equal(x1, x2)
     assert sum(type(s).__name__ == "GyroSample" for s in s1) > 600          # > two noise blocks
     assert any(type(s).__name__ == "SonarDetection" for s in s1)
     assert [repr(s) for s in s1] == [repr(s) for s in s2]
+
+
+def test_a_step_after_the_world_is_replaced_reads_the_new_floor_in_the_compiled_step(monkeypatch):
+    """A simulator whose world is replaced (the floor 40 m -> 25 m) samples its DVL's
+    altitude on the new floor from the next step on, the sensors still in the compiled
+    step's own call (SensorSuite.set_world, not the two kernels apart)."""
+    import sim.simulator as simulator_mod
+    sampled = []
+    fused = simulator_mod.step_ticks_nb
+
+    def counted(*a):
+        r = fused(*a)
+        sampled.append(r[3] >= 0)
+        return r
+    monkeypatch.setattr(simulator_mod, "step_ticks_nb", counted)
+    sim = Simulator(make_params(), World((Wall((30.0, 0.0), 0.0),), 40.0), [0, 0, 10.0, 0, 0, 0],
+                    np.zeros(6), 2, sonar_config=False)
+
+    def altitudes(steps: int) -> list[float]:
+        out = []
+        for _ in range(steps):
+            sim.step(2)
+            out += [s.altitude for s in sim.drain() if type(s).__name__ == "DvlSample"]
+        return out
+
+    before = altitudes(50)
+    sim.world = World(sim.world.walls, 25.0)
+    after = altitudes(50)
+    assert (len(before), len(after)) == (6, 5) and all(abs(a - 30.0) < 0.1 for a in before)
+    assert all(abs(a - 15.0) < 0.1 for a in after)
+    assert len(sampled) >= 100 and all(sampled)
 
 
 def test_a_step_that_would_leave_the_valid_range_keeps_the_ticks_before_it_and_their_samples():
