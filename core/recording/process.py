@@ -155,16 +155,16 @@ def _shared_ring(size: int) -> tuple[int, mmap.mmap]:
 
 class _PixelsInRing:
     """A sonar frame handed over through the pipe without its pixels, which are in the ring at
-    byte ``at``: the frame's class and its fields' values (the image None), the image's shape
-    and dtype; the child puts them together again (:meth:`_RingReader.frame`)."""
+    byte ``at``: the frame's class and its fields' values (the image, at ``_IMAGE_AT``, None),
+    the image's shape and dtype; the child puts them together again (:meth:`_RingReader.frames`)."""
 
-    __slots__ = ("at", "cls", "state", "index", "shape", "dtype")
+    __slots__ = ("at", "cls", "state", "shape", "dtype")
 
-    def __init__(self, at: int, cls: type, state: tuple, index: int, shape: tuple, dtype: str) -> None:
-        self.at, self.cls, self.state, self.index, self.shape, self.dtype = at, cls, state, index, shape, dtype
+    def __init__(self, at: int, cls: type, state: tuple, shape: tuple, dtype: str) -> None:
+        self.at, self.cls, self.state, self.shape, self.dtype = at, cls, state, shape, dtype
 
     def __reduce__(self) -> tuple:
-        return _PixelsInRing, (self.at, self.cls, self.state, self.index, self.shape, self.dtype)
+        return _PixelsInRing, (self.at, self.cls, self.state, self.shape, self.dtype)
 
 
 _FRAME_FIELDS = tuple(f.name for f in dataclasses.fields(M.SonarFrame))
@@ -668,7 +668,7 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
         self._head += need
         state = list(_frame_state(frame))
         state[_IMAGE_AT] = None
-        return _PixelsInRing(at, type(frame), tuple(state), _IMAGE_AT, image.shape, image.dtype.str)
+        return _PixelsInRing(at, type(frame), tuple(state), image.shape, image.dtype.str)
 
     def health(self, t: float, health: dict) -> None:
         """The link health, recorded when a flag (stale, connected, detail) changes."""
@@ -901,10 +901,11 @@ class _ChildRecorder(_McapRecorder):
         self._write_item(item)   # here, in this process' one thread (no writer thread to wake)
 
     def _free(self, n: int) -> None:
+        """``n`` frames written (or dropped): told with the next report (at least every
+        ``STATUS_S``; the loop waits on the ring's room, not on these)."""
         if n:
             with self._report_lock:
                 self._freed += n
-            self.report(force=True)
 
     def _handle(self, item: tuple, X: Any) -> None:
         try:
@@ -947,6 +948,8 @@ class _RingReader:
         self._sigs: dict[int, tuple] = {}
         self._ticks: dict[tuple, str | None] = {}   # a tick's message template, by its key
         self._polls: dict[tuple, tuple | None] = {}   # a poll's messages' templates, by its key
+        self._rows: dict[tuple, tuple | None] = {}    # a tick's and its poll's, by their key
+        self._keys: dict[int, Any] = {}               # ... and the key's getter, by the samples' classes
         self._bool_at: dict[int, tuple] = {}
         self.pixels: dict[int, np.ndarray] = {}   # a frame's pixels read, by where they were
 
@@ -960,20 +963,26 @@ class _RingReader:
         for s in samples:
             if type(s) is _PixelsInRing:
                 state = list(s.state)
-                state[s.index] = self.pixels.pop(s.at).view(np.dtype(s.dtype)).reshape(s.shape)
+                state[_IMAGE_AT] = self.pixels.pop(s.at).view(np.dtype(s.dtype)).reshape(s.shape)
                 frame = copyreg.__newobj__(s.cls)
                 frame.__setstate__(tuple(state))
                 s = frame
             out.append(s)
         return (*item[:3], tuple(out), *item[4:])
 
-    def _samples(self, sig: int, at: int) -> tuple:
-        """The samples of a poll whose classes are the name ``sig``, their fields at ``at``."""
+    def _layout(self, sig: int) -> tuple:
+        """How a poll whose samples' classes are the name ``sig`` lies in the ring: the
+        ``struct`` of its samples' fields, and per sample its class's maker, its fields' count
+        and which are bools; taken once a name."""
         got = self._sigs.get(sig)
         if got is None:
             lay = [(M.slot_maker(c), _LAYOUTS[c][1], _LAYOUTS[c][2]) for c in self.names[sig]]
             got = self._sigs[sig] = (struct.Struct(f"<{sum(k for _, k, _ in lay)}d"), lay)
-        row, lay = got
+        return got
+
+    def _samples(self, sig: int, at: int) -> tuple:
+        """The samples of a poll whose classes are the name ``sig``, their fields at ``at``."""
+        row, lay = self._layout(sig)
         vals = row.unpack_from(self.mm, at)
         out, i = [], 0
         for make, k, bools in lay:
@@ -1042,7 +1051,7 @@ class _RingReader:
         """The messages of a poll whose samples' classes are the name ``sig``, ``armed``, its
         samples' bool fields ``bools``: the poll's text (a ``%r`` for its t) and each
         sample's topic, schema, text (a ``%r`` for each float field) and where its t and its
-        floats are among the row's numbers. From :func:`core.recording.build.poll_bytes`
+        floats are among the row's numbers (a getter of them, and their indices). From :func:`core.recording.build.poll_bytes`
         and :func:`core.recording.codec.sample_bytes` of samples holding a mark for each
         float, as ``item_messages`` writes them; None where a mark's text cannot be told from
         the rest, or a class has no topic (the samples then, as before)."""
@@ -1064,34 +1073,69 @@ class _RingReader:
                 return None
             out.append((f"{S.INPUT}/{S.SAMPLE_TOPICS[name]}", S.SAMPLE_SCHEMAS[name],
                         text.replace("%", "%%").replace(f_text, "%r"), i + names.index("t"),
-                        operator.itemgetter(*floats, -1)))   # (-1: at least two, a tuple)
+                        operator.itemgetter(*floats, -1), floats))   # (-1: at least two, a tuple)
             i += k
         return poll.replace("%", "%%").replace(f_text, "%r"), out
 
-    def _poll_item(self, sig: int, at: int, t: float, armed: bool) -> tuple:
-        """The item of a poll in the ring (samples' classes the name ``sig``, their fields at
-        ``at``): its messages already encoded (``("encoded", t, messages)``, the same bytes as
-        ``item_messages`` of the poll: :meth:`_poll_template`) where all of its numbers are
-        finite; else the poll with its samples (:meth:`_samples`), as before."""
-        got = self._sigs.get(sig)
+    def _row_template(self, key: tuple) -> tuple | None:
+        """The messages of a ring's tick row and its poll, all in one ``%`` format: the poll's,
+        its samples' and the tick's templates (:meth:`_poll_template`, :meth:`_tick_template`)
+        joined by a NUL (which JSON text never holds raw: the encoder escapes it), with a getter
+        of the row's numbers (the tick's 36, then the poll's fields) in the order the text
+        holds them, a getter of each message's core time, and the messages' topics and
+        schemas. ``key``: the row's mode, errors' keys, estimate present, valid, errors None,
+        samples' classes, armed and the samples' bool fields (:meth:`read`). None where either
+        template is (the parts' own ways then)."""
+        m, ek, has_est, valid, none, sig, armed, *bools = key
+        none, sig, has_est = int(none), int(sig), has_est != 0.0
+        tick = self._tick_template((m, ek, has_est, valid != 0.0 if has_est else False, none))
+        poll = self._poll_template(sig, armed != 0.0, tuple(b != 0.0 for b in bools))
+        if tick is None or poll is None:
+            return None
+        poll_text, samples = poll
+        texts = [poll_text, *(x[2] for x in samples), tick]
+        if any("\x00" in x for x in texts):
+            return None
+        at = _TICK_HEAD.size // 8   # the poll's fields follow the tick's numbers
+        order = [34] + [at + i for x in samples for i in x[5]]
+        order += [1, *range(4, 9), *(range(10, 23) if has_est else ()), *range(24, 28),
+                  *(28 + i for i in range(4) if not none >> i & 1)]
+        return ("\x00".join(texts), operator.itemgetter(*order),
+                operator.itemgetter(34, *(at + x[3] for x in samples), 1),
+                (S.POLL_TOPIC, *(x[0] for x in samples), S.TICK_TOPIC),
+                (S.POLL_SCHEMA, *(x[1] for x in samples), S.TICK_SCHEMA))
+
+    def _row_keys(self, sig: int) -> Any:
+        """The getter of :meth:`_row_template`'s key from a tick row with its poll of the
+        samples' classes ``sig`` (the tick's numbers, then the poll's fields)."""
+        got = self._keys.get(sig)
         if got is None:
-            self._samples(sig, at)
-            got = self._sigs[sig]
-        row, lay = got
+            at = _TICK_HEAD.size // 8
+            got = self._keys[sig] = operator.itemgetter(2, 3, 9, 23, 32, 33, 35,
+                                                        *(at + i for i in self._bools(sig)))
+        return got
+
+    def _poll_msgs(self, sig: int, at: int, t: float, armed: bool) -> list | None:
+        """The messages ``(topic, schema, t, data)`` of a poll in the ring (samples' classes the
+        name ``sig``, their fields at ``at``), the same bytes as ``item_messages`` of the poll
+        (:meth:`_poll_template`), where all of its numbers are finite; else None (the poll then
+        goes with its samples: :meth:`_samples`)."""
+        row = self._layout(sig)[0]
         vals = row.unpack_from(self.mm, at)
-        if _isfinite(sum(vals) + t):   # a NaN or an infinity anywhere makes the sum one
-            key = (sig, armed, *[vals[i] != 0.0 for i in self._bools(sig)])
-            spec = self._polls.get(key, False)
-            if spec is False:
-                spec = self._polls[key] = self._poll_template(sig, armed, key[2:])
-            if spec is not None:
-                poll, samples = spec
-                vals = (*vals, 0.0)
-                msgs = [(S.POLL_TOPIC, S.POLL_SCHEMA, t, (poll % t).encode(), None)]
-                msgs += [(topic, schema, vals[ti], (text % get(vals)[:-1]).encode(), None)
-                         for topic, schema, text, ti, get in samples]
-                return ("encoded", t, msgs)
-        return ("poll", t, armed, self._samples(sig, at), 0, 0)
+        if not _isfinite(sum(vals) + t):   # a NaN or an infinity anywhere makes the sum one
+            return None
+        key = (sig, armed, *[vals[i] != 0.0 for i in self._bools(sig)])
+        spec = self._polls.get(key, False)
+        if spec is False:
+            spec = self._polls[key] = self._poll_template(sig, armed, key[2:])
+        if spec is None:
+            return None
+        poll, samples = spec
+        vals = (*vals, 0.0)
+        msgs = [(S.POLL_TOPIC, S.POLL_SCHEMA, t, (poll % t).encode())]
+        msgs += [(topic, schema, vals[ti], (text % get(vals)[:-1]).encode())
+                 for topic, schema, text, ti, get, _ in samples]
+        return msgs
 
     def _bools(self, sig: int) -> tuple:
         """Where the bool fields of the poll's samples are among its row's numbers."""
@@ -1102,25 +1146,56 @@ class _RingReader:
         return got
 
     def read(self, upto: int) -> None:
-        """Every record before byte ``upto`` (a head the loop told) fed to the recorder."""
-        mm, mask, tail, feed = self.mm, self.size - 1, self.tail, self.rec.feed
+        """Every record before byte ``upto`` (a head the loop told) fed to the recorder: the
+        ticks' and polls' messages encoded here (:meth:`_tick_bytes`, :meth:`_poll_msgs`) and
+        written together (:meth:`_write`); a poll whose numbers are not all finite as its
+        samples, in its place among them."""
+        mm, mask, tail = self.mm, self.size - 1, self.tail
+        msgs: list = []    # the messages (topic, schema, t, data) read so far, in order
+        ends: list = []    # where each item's messages end among them
+        last_t = None      # the latest item's core time
         while tail < upto:
             off = _RING_AT + (tail & mask)
             code = _CODE.unpack_from(mm, off)[0]
-            if code == _TICK:
-                v = _TICK_HEAD.unpack_from(mm, off)
-                sig = int(v[33])
-                if sig >= 0:
-                    feed(None, self._poll_item(sig, off + _TICK_HEAD.size, v[34], v[35] != 0.0))
-                    tail += _TICK_HEAD.size + self._sigs[sig][0].size
-                else:
+            if code == _TICK or code == _POLL:
+                if code == _TICK:
+                    v = _TICK_HEAD.unpack_from(mm, off)
+                    sig, pt, armed, at = int(v[33]), v[34], v[35] != 0.0, off + _TICK_HEAD.size
                     tail += _TICK_HEAD.size
-                feed(None, ("tick", v[1], (self._tick_bytes(v),), _built))
-            elif code == _POLL:
-                _, sig, t, armed = _POLL_HEAD.unpack_from(mm, off)
-                item = self._poll_item(int(sig), off + _POLL_HEAD.size, t, armed != 0.0)
-                tail += _POLL_HEAD.size + self._sigs[int(sig)][0].size
-                feed(None, item)
+                    if sig >= 0:   # a tick with its poll (nearly every row): one format of the two
+                        fields = self._layout(sig)[0]
+                        row = v + fields.unpack_from(mm, at)
+                        key = self._row_keys(sig)(row)
+                        spec = self._rows.get(key, False)
+                        if spec is False:
+                            spec = self._rows[key] = self._row_template(key)
+                        if spec is not None and _isfinite(sum(row)):   # (a NaN or an infinity: the sum is one)
+                            text, get, times, topics, schemas = spec
+                            msgs += zip(topics, schemas, times(row), (text % get(row)).encode().split(b"\x00"))
+                            ends.append(len(msgs) - 1)   # the poll's item, then the tick's
+                            ends.append(len(msgs))
+                            last_t = v[1]
+                            tail += fields.size
+                            continue
+                else:
+                    _, sig, pt, armed = _POLL_HEAD.unpack_from(mm, off)
+                    sig, armed, at = int(sig), armed != 0.0, off + _POLL_HEAD.size
+                    tail += _POLL_HEAD.size
+                if sig >= 0:
+                    tail += self._layout(sig)[0].size
+                    poll = self._poll_msgs(sig, at, pt, armed)
+                    if poll is not None:
+                        msgs += poll
+                        ends.append(len(msgs))
+                    else:   # as its samples, after the messages before it
+                        self._write(msgs, ends, last_t)
+                        msgs, ends = [], []
+                        self.rec.feed(None, ("poll", pt, armed, self._samples(sig, at), 0, 0))
+                    last_t = pt
+                if code == _TICK:
+                    msgs.append((S.TICK_TOPIC, S.TICK_SCHEMA, v[1], self._tick_bytes(v)))
+                    ends.append(len(msgs))
+                    last_t = v[1]
             elif code == _PIXELS:   # a frame's, kept for the frame that comes through the pipe
                 n = int(_PIXELS_HEAD.unpack_from(mm, off)[1])
                 at = off + _PIXELS_HEAD.size
@@ -1130,9 +1205,26 @@ class _RingReader:
                 tail += self.size - (tail & mask)
             else:
                 raise ValueError(f"the recorder's ring: a record of kind {code!r} at byte {tail}")
+        self._write(msgs, ends, last_t)
         self.tail = tail
         _Q.pack_into(mm, 0, tail)
 
+    def _write(self, msgs: list, ends: list, last_t: float | None) -> None:
+        """Items' messages read from the ring (:meth:`read`) to the recorder: in one pass
+        (:meth:`core.recording.writer.McapRecorder.write_encoded`) once its first item is
+        written (its frame transform) and while it is open; else item by item, as ``feed``
+        takes them. ``last_t``: the latest item's core time (the recorder's engine time)."""
+        if not ends:
+            return
+        rec = self.rec
+        if rec._tf_done and not rec._closed:
+            rec.engine_t.t = last_t
+            rec.write_encoded(msgs, ends)
+            return
+        at = 0
+        for end in ends:
+            rec.feed(None, ("encoded", msgs[at][2], [(*m, None) for m in msgs[at:end]]))
+            at = end
 
 class _EngineTime:
     """The core time of the latest item, as the child knows the engine (its status messages)."""
