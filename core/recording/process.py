@@ -542,6 +542,12 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
             keep = tuple(self._pixels_in_ring(s) if type(s) is M.SonarFrame else s for s in keep)
             self._put(("poll", t, bool(armed), keep, 0, skipped))
             return
+        self._keep_poll(sig, t, armed, samples)
+
+    def _keep_poll(self, sig: tuple, t: float, armed: bool, samples: list) -> None:
+        """A poll of ring samples (its classes' :meth:`_signature` ``sig``) kept, to be written
+        with its tick's record (:meth:`write_tick`); the one before it, if no tick came
+        between them, kept to be written alone."""
         if self._poll is not None:   # a poll with no tick after it: alone
             self._pend.append((self._poll,))
         self._poll = (sig, t, 1.0 if armed else 0.0, tuple(samples))
@@ -788,13 +794,9 @@ class _Tap(TapLink):
         rec = self._rec
         sig = rec._sigs.get(tuple(map(type, samples)))
         if sig is not None and not rec._stopped:   # nearly every poll: kept for its tick's record
-            if rec._poll is not None:
-                rec._pend.append((rec._poll,))
-            eng = rec._engine
-            rec._poll = (sig, eng.t if eng is not None else link.now(), 1.0 if link.armed else 0.0,
-                         tuple(samples))
-            return samples
-        rec.inputs(self._time(), samples, link.armed)
+            rec._keep_poll(sig, self._time(), link.armed, samples)
+        else:
+            rec.inputs(self._time(), samples, link.armed)
         return samples
 
 
