@@ -13,8 +13,8 @@ child runs beside the loop only when a core is free: under other load the wall r
 the load, the loop-CPU ratio what recording costs the loop itself.
 
 ``--split`` adds a third run to each pair, recorded with the loop's hand-over left out (each
-batch dropped instead of written into the ring and the pipe, every frame given a place: the
-child starts and then idles), so that what the loop pays for its own hooks (the tap, the
+batch dropped instead of written into the ring and the pipe: the child starts and then
+idles), so that what the loop pays for its own hooks (the tap, the
 items kept, the fix records) shows apart from what it pays for the hand-over and for the
 child writing beside it.
 
@@ -171,18 +171,17 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _without_hand_over():
-    """The process recorder's hand-over left out (``--split``): each batch dropped, every frame
-    given a place at once. Returns the undo."""
-    hand_over, place = P.ProcessRecorder._hand_over, P.ProcessRecorder._frame_place
+    """The process recorder's hand-over left out (``--split``): each batch dropped. Returns the
+    undo."""
+    hand_over = P.ProcessRecorder._hand_over
 
     def drop(self):
         self._handed = time.perf_counter()
         self._batch, self._pend, self._poll = [], [], None
     P.ProcessRecorder._hand_over = drop
-    P.ProcessRecorder._frame_place = lambda self: True
 
     def undo():
-        P.ProcessRecorder._hand_over, P.ProcessRecorder._frame_place = hand_over, place
+        P.ProcessRecorder._hand_over = hand_over
     return undo
 
 

@@ -363,8 +363,7 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
         self._stopped = False       # no more items to hand over: closed, or the recording stopped
         self._batch: list = []
         self._handed = time.perf_counter()
-        self._cond = threading.Condition()
-        self._pending_frames = 0      # frames handed over, not yet written (the child tells)
+        self._lock = threading.Lock()   # the child's last report (the status thread sets it)
         self._frame_n = 0
         self._frames_dropped = 0      # frames the loop did not hand over (the recording stopped)
         self._dropped_loop = 0        # items the loop did not hand over (the recording stopped)
@@ -390,26 +389,24 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
             if msg[0] == "ready":
                 continue
             if msg[0] == "error":   # the file could not be opened after all: the recording stops
-                with self._cond:
+                with self._lock:
                     self._status = {**self._status, "failure": f"recording stopped: {msg[1]}",
                                     "error": msg[1]}
                     self._stopped = True
                 continue
-            kind, freed, status, detail, flushed_ago = msg
-            with self._cond:
-                self._pending_frames -= freed
+            # (the frames it wrote, msg[1], are not counted here: the ring's room is what
+            # bounds the frames handed over and not yet written)
+            _, _, status, detail, flushed_ago = msg
+            with self._lock:
                 self._status, self._detail = status, detail
                 self._flushed = time.monotonic() - flushed_ago
                 if status.get("failure") is not None:
                     self._stopped = True
-                self._cond.notify_all()
-        with self._cond:   # the child is gone: nothing waits on it any more
-            self._pending_frames = 0
+        with self._lock:   # the child is gone: nothing waits on it any more
             if self._status.get("failure") is None and not self._closed:
                 self._status = {**self._status, "failure": f"recording stopped: the recorder process "
                                                             f"exited writing {self.path}"}
             self._stopped = True
-            self._cond.notify_all()
 
     @property
     def failure(self) -> str | None:
@@ -649,13 +646,6 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
         """A wall fix (frozen): its record, built here, as the writer would build it."""
         self._put(("rec", "fix", fix.t, to_record(fix)))
 
-    def _frame_place(self) -> bool:
-        """A place for a frame, at once: its pixels go into the ring, whose room is what bounds
-        the frames handed over and not yet written (the loop waits for room there)."""
-        with self._cond:
-            self._pending_frames += 1
-        return True
-
     def _pixels_in_ring(self, frame: M.SonarFrame) -> Any:
         """``frame`` with its pixels written into the ring (the frame as it is, pixels and all,
         if they are no array or larger than a quarter of the ring: the pipe takes it)."""
@@ -711,7 +701,7 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
     def status(self) -> dict:
         """The child's counters (:meth:`core.recording.writer.McapRecorder.status`) with the
         loop's own drops added."""
-        with self._cond:
+        with self._lock:
             st = dict(self._status)
         st["frames_dropped"] += self._frames_dropped
         st["records_dropped"] += self._dropped_loop
