@@ -580,18 +580,7 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
                 self._dropped_loop += 1
                 continue
             if len(entry) == 1:
-                (num, getters, row, _, nbytes), pt, armed, samples = entry[0]
-                try:
-                    off = self._room(32 + nbytes)
-                    if off < 0:
-                        self._dropped_loop += 1
-                        continue
-                    row.pack_into(ring, off, _POLL, num, pt, armed,
-                                  *_chain(map(_fields_of, getters, samples)))
-                except (TypeError, ValueError, struct.error):   # no number, or too long: the pipe
-                    batch.append((self._head, 0, ("poll", pt, armed != 0.0, samples, 0, 0)))
-                    continue
-                self._head += 32 + nbytes
+                self._ring_poll(entry[0])
                 continue
             t, parts, to_record, poll = entry
             try:
@@ -636,11 +625,24 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
                     self._head += 288 + nbytes
             except (TypeError, ValueError, AttributeError, struct.error):
                 if poll is not None:   # its poll first, alone (or through the pipe)
-                    rest, cur = self._pend, self._poll
-                    self._pend, self._poll = [(poll,)], None
-                    self._write_ring()
-                    self._pend, self._poll = rest, cur
+                    self._ring_poll(poll)
                 batch.append((self._head, 0, ("tick", t, (to_record(*parts),), _built)))
+
+    def _ring_poll(self, poll: tuple) -> None:
+        """A poll kept (:meth:`_keep_poll`) written into the ring alone, with no tick's record
+        (a poll with a field that is no number through the pipe, in its place)."""
+        (num, getters, row, _, nbytes), pt, armed, samples = poll
+        try:
+            off = self._room(32 + nbytes)
+            if off < 0:
+                self._dropped_loop += 1
+                return
+            row.pack_into(self._ring, off, _POLL, num, pt, armed,
+                          *_chain(map(_fields_of, getters, samples)))
+        except (TypeError, ValueError, struct.error):   # no number, or too long: the pipe
+            self._batch.append((self._head, 0, ("poll", pt, armed != 0.0, samples, 0, 0)))
+            return
+        self._head += 32 + nbytes
 
     def write_fix(self, fix: Any, to_record: Any) -> None:
         """A wall fix (frozen): its record, built here, as the writer would build it."""
