@@ -18,6 +18,13 @@ idles), so that what the loop pays for its own hooks (the tap, the
 items kept, the fix records) shows apart from what it pays for the hand-over and for the
 child writing beside it.
 
+``--idle-child`` adds a run to each pair recorded with the recorder's child replaced by one
+that writes nothing: it hands the whole ring back at once (its tail set past any head the loop
+can reach, so the loop never waits for room) and reads its pipe to the end. The loop does all
+of its side (the tap, the engine's hook, the ring's rows and pixels, the pipe's batches) with
+no child working beside it: the loop's own cost, apart from what the child's work costs it
+(the cores and caches shared, the waits), and the wall's.
+
 ``--compare-tree DIR`` runs the pairs in fresh processes, one pair at a time, this tree's and
 DIR's (another checkout: its ``core`` and ``sim``, this script) alternated, so that both see
 the same minutes; reported per tree as above, and the median of this tree's paired loop ratio
@@ -43,6 +50,44 @@ sys.path.insert(0, _ROOT)
 import core.recording.process as P  # noqa: E402
 from sim.experiments.run import run_scenario  # noqa: E402
 from sim.scenario import load_scenario  # noqa: E402
+
+
+#: the recorder's child that writes nothing (``--idle-child``): the ring handed back whole once
+#: (its tail, the first int64 of the shared memory, set past any head), the pipe read to its
+#: end; only the first message unpickled (a tuple of plain values: nothing to import)
+IDLE_CHILD = """
+import mmap, os, pickle, struct, sys
+fin = sys.stdin.buffer.raw
+def read(n):
+    buf = b""
+    while len(buf) < n:
+        got = fin.read(n - len(buf))
+        if not got:
+            return None
+        buf += got
+    return buf
+n = struct.unpack("<Q", read(8))[0]
+path, frame_every, max_frames, flush_s, lock_fd, ring_fd, size = pickle.loads(read(n))
+mm = mmap.mmap(ring_fd, 64 + size)
+struct.pack_into("<q", mm, 0, 1 << 62)
+while fin.read(1 << 20):
+    pass
+"""
+
+
+def _idle_child():
+    """The recorder's child replaced by :data:`IDLE_CHILD` (``--idle-child``). Returns the undo."""
+    popen = P.subprocess.Popen
+
+    def spawn(argv, *a, **kw):
+        if list(argv[1:]) == ["-m", "core.recording.process"]:
+            argv = [argv[0], "-S", "-c", IDLE_CHILD]
+        return popen(argv, *a, **kw)
+    P.subprocess.Popen = spawn
+
+    def undo():
+        P.subprocess.Popen = popen
+    return undo
 
 
 def messages(sc, seed: int, duration: float = 10.0) -> None:
@@ -118,6 +163,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=3)
     ap.add_argument("--messages", action="store_true", help="also what writing costs per topic")
     ap.add_argument("--split", action="store_true", help="also runs recorded without the hand-over")
+    ap.add_argument("--idle-child", action="store_true",
+                    help="also runs recorded with a child that writes nothing (the loop's side alone)")
     ap.add_argument("--compare-tree", metavar="DIR", help="also DIR's tree, pairs alternated in fresh processes")
     ap.add_argument("--root", metavar="DIR", help=argparse.SUPPRESS)
     ap.add_argument("--json", action="store_true", help=argparse.SUPPRESS)
@@ -139,16 +186,19 @@ def main(argv: list[str] | None = None) -> int:
     sc = load_scenario("paper-calm")
     path = os.path.join(tempfile.mkdtemp(prefix="bench-record-"), "run.mcap")
     run_scenario(sc, args.seed, 2.0, keep_series=False, record=path)   # warm-up
-    modes = ("off", "hooks", "on") if args.split else ("off", "on")
+    modes = ("off", *(("hooks",) if args.split else ()), *(("idle",) if args.idle_child else ()), "on")
     size = 0
     res: dict[str, list] = {m: [] for m in modes}
     for r in range(args.repeats):
         for mode in (modes if r % 2 == 0 else modes[::-1]):
-            undo = _without_hand_over() if mode == "hooks" else (lambda: None)
+            undo = (_without_hand_over() if mode == "hooks" else _idle_child() if mode == "idle"
+                    else (lambda: None))
             try:
+                if mode == "idle":   # (a file its own: the idle child leaves it unfinished)
+                    idle_path = os.path.join(tempfile.mkdtemp(prefix="bench-record-"), "idle.mcap")
                 w0, c0 = time.perf_counter(), time.thread_time()
                 run_scenario(sc, args.seed, args.duration, keep_series=False,
-                             record=path if mode != "off" else None)
+                             record=None if mode == "off" else idle_path if mode == "idle" else path)
                 wall, cpu = time.perf_counter() - w0, time.thread_time() - c0
             finally:
                 undo()
@@ -159,15 +209,23 @@ def main(argv: list[str] | None = None) -> int:
             print(f"repeat {r} {mode:>5}: wall {wall:.3f} s, loop CPU {cpu:.3f} s"
                   + (f", recorder process CPU {child:.3f} s, the loop waited for the ring's room "
                      f"{getattr(made[-1], 'ring_waits', '-')} times" if mode != "off" else ""), flush=True)
-    if args.split:
-        hooks = [b[1] / a[1] for a, b in zip(res["off"], res["hooks"])]
-        print(f"  loop CPU recorded without the hand-over / unrecorded, paired: median "
-              f"{statistics.median(hooks):.3f} ({' '.join(f'{x:.3f}' for x in hooks)})")
     if args.json:
         print(json.dumps({"res": res, "load": os.getloadavg()[0], "bytes": size}))
         return 0
     report(res, args.duration, args.seed, args.repeats, size)
     return 0
+
+
+def report_extra(res: dict, label: str = "") -> None:
+    """The ``--split`` and ``--idle-child`` runs' paired ratios to the unrecorded ones."""
+    for mode, what in (("hooks", "recorded without the hand-over"),
+                       ("idle", "recorded with a child that writes nothing")):
+        if res.get(mode):
+            r = [b[1] / a[1] for a, b in zip(res["off"], res[mode])]
+            w = [b[0] / a[0] for a, b in zip(res["off"], res[mode])]
+            print(f"  {label}loop CPU {what} / unrecorded, paired: median "
+                  f"{statistics.median(r):.3f} ({' '.join(f'{x:.3f}' for x in r)}); wall, paired "
+                  f"{statistics.median(w):.3f}")
 
 
 def _without_hand_over():
@@ -203,27 +261,32 @@ def report(res: dict, d: float, seed: int, repeats: int, size: int, label: str =
     print(f"  loop CPU  off {off_c / d * 1e3:.2f} ms per simulated s  on {on_c / d * 1e3:.2f}  "
           f"ratio {on_c / off_c:.3f}, paired {pc:.3f}")
     print(f"  recorder process CPU {child / d * 1e3:.2f} ms per simulated s (its start-up included)")
+    report_extra(res)
     return [b[1] / a[1] for a, b in zip(res["off"], res["on"])]
 
 
 def compare(args: argparse.Namespace) -> int:
     """This tree and ``args.compare_tree``, a pair each per round, alternated (module docstring)."""
     trees = {"this tree": _ROOT, "other": str(Path(args.compare_tree).resolve())}
-    got: dict = {k: {"off": [], "on": []} for k in trees}
+    extra = [*(["--split"] if args.split else []), *(["--idle-child"] if args.idle_child else [])]
+    got: dict = {k: {"off": [], "on": [], "hooks": [], "idle": []} for k in trees}
     size = 0
     for r in range(args.repeats):
         for name in (list(trees) if r % 2 == 0 else list(trees)[::-1]):
             out = subprocess.run([sys.executable, __file__, "--repeats", "1", "--duration",
-                                  str(args.duration), "--seed", str(args.seed), "--json",
+                                  str(args.duration), "--seed", str(args.seed), "--json", *extra,
                                   "--root", trees[name]], capture_output=True, text=True,
                                  env=dict(os.environ, PYTHONPATH=trees[name]), check=True)
             one = json.loads(out.stdout.strip().splitlines()[-1])
             size = one["bytes"]
-            for mode in ("off", "on"):
-                got[name][mode].extend(one["res"][mode])
+            for mode, runs in one["res"].items():
+                got[name][mode].extend(runs)
             wall, cpu, child = one["res"]["on"][0]
+            idle = (f", idle child {one['res']['idle'][0][1]:.3f} s (wall {one['res']['idle'][0][0]:.2f})"
+                    if one["res"].get("idle") else "")
             print(f"round {r} {name}: loop CPU off {one['res']['off'][0][1]:.3f} s, on {cpu:.3f} s, "
-                  f"child {child:.3f} s, load {one['load']:.1f}", flush=True)
+                  f"child {child:.3f} s{idle}; wall off {one['res']['off'][0][0]:.2f} on {wall:.2f}; "
+                  f"load {one['load']:.1f}", flush=True)
     ratios = {}
     for name, tree in trees.items():
         ratios[name] = report(got[name], args.duration, args.seed, args.repeats, size,
@@ -231,6 +294,11 @@ def compare(args: argparse.Namespace) -> int:
     cross = [a / b for a, b in zip(ratios["this tree"], ratios["other"])]
     print(f"this tree's paired loop ratio over the other's, same round: median "
           f"{statistics.median(cross):.3f} ({' '.join(f'{x:.3f}' for x in cross)})")
+    if args.idle_child:
+        idle = {name: [b[1] / a[1] for a, b in zip(got[name]["off"], got[name]["idle"])] for name in trees}
+        cross = [a / b for a, b in zip(idle["this tree"], idle["other"])]
+        print(f"the same with the idle child: median {statistics.median(cross):.3f} "
+              f"({' '.join(f'{x:.3f}' for x in cross)})")
     return 0
 
 
