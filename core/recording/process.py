@@ -358,8 +358,11 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
         self._names: dict = {}      # a mode, the samples' or the errors' keys -> its number
         self.ring_waits = 0         # times the loop waited for the child to read the ring
         self._sigs: dict = {}       # a poll's sample classes -> how the ring holds them (None: it does not)
-        self._poll: tuple | None = None   # the tick's poll, written with the tick's record
-        self._pend: list = []       # ticks (and polls) to write into the ring, in order
+        # the polls (samples, armed, t) and ticks (t, parts) to write into the ring, in order,
+        # as the loop handed them (nothing done with them in the tick: it runs cold there);
+        # the one list (the tap appends to it)
+        self._pend: list = []
+        self._to_record: Any = None   # the engine's tick_record (for a tick the ring cannot hold)
         self._stopped = False       # no more items to hand over: closed, or the recording stopped
         self._batch: list = []
         self._handed = time.perf_counter()
@@ -414,9 +417,9 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
 
     # ------------------------------------------------------------------ loop thread
     def _put(self, item: tuple) -> None:
-        """``item`` for the pipe, in its place among the ring's records (the ring's head now;
-        a poll kept for its tick's record written first)."""
-        if self._pend or self._poll is not None:
+        """``item`` for the pipe, in its place among the ring's records (the ring's head now,
+        the polls and ticks kept written first)."""
+        if self._pend:
             self._write_ring()
         if self._stopped or self.failure is not None:
             self._dropped_loop += 1
@@ -426,7 +429,7 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
     def _hand_over(self) -> None:
         """The ring's head and the pipe's items since the last hand-over, in one pickle, to the
         child."""
-        if self._pend or self._poll is not None:
+        if self._pend:
             self._write_ring()
         self._handed = _perf_counter()
         if not self._batch and self._head == self._told:
@@ -520,73 +523,68 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
         return sig
 
     def inputs(self, t: float, samples: list, armed: bool) -> None:
-        """One poll's samples, as received (the tap calls it): a poll of gyro, attitude, DVL and
-        depth samples only (nearly every poll) kept, its numbers written into the ring with its
-        tick's (:meth:`write_tick`); any other through the pipe, with every Nth frame, each once
-        it has a place (the loop waits for the child: a run with no deadline drops nothing)."""
+        """One poll's samples, as received (the tap's poll keeps them so, in line), kept as
+        they are until the next hand-over, when :meth:`_write_ring` writes them (module
+        docstring)."""
+        self._pend.append((samples, armed, t))
+
+    def _poll_entry(self, samples: list, armed: bool, t: float) -> tuple | None:
+        """A poll kept (:meth:`inputs`), at the hand-over: a poll of gyro, attitude, DVL and
+        depth samples only (nearly every poll) returned as the ring writes it (its classes'
+        :meth:`_signature`, t, armed, the samples), to go with its tick's record; any other
+        through the pipe, with every Nth frame (its pixels into the ring), each once it has a
+        place (the loop waits for the child: a run with no deadline drops nothing): None."""
         if self._stopped:
             self._frames_dropped += frame_count(samples)
             self._dropped_loop += 1
-            return
+            return None
         classes = tuple(map(type, samples))
         sig = self._sigs.get(classes, 0)
         if sig == 0:
             sig = self._signature(classes)
-        if sig is None:
-            keep, _, skipped = self.kept_frames(samples)
-            if self._pend or self._poll is not None:
-                self._write_ring()   # what came before, before the pixels
-            keep = tuple(self._pixels_in_ring(s) if type(s) is M.SonarFrame else s for s in keep)
-            self._put(("poll", t, bool(armed), keep, 0, skipped))
-            return
-        self._keep_poll(sig, t, armed, samples)
-
-    def _keep_poll(self, sig: tuple, t: float, armed: bool, samples: list) -> None:
-        """A poll of ring samples (its classes' :meth:`_signature` ``sig``) kept, to be written
-        with its tick's record (:meth:`write_tick`); the one before it, if no tick came
-        between them, kept to be written alone."""
-        if self._poll is not None:   # a poll with no tick after it: alone
-            self._pend.append((self._poll,))
-        self._poll = (sig, t, 1.0 if armed else 0.0, tuple(samples))
+        if sig is not None:
+            return sig, t, 1.0 if armed else 0.0, samples
+        keep, _, skipped = self.kept_frames(samples)
+        keep = tuple(self._pixels_in_ring(s) if type(s) is M.SonarFrame else s for s in keep)
+        self._put(("poll", t, bool(armed), keep, 0, skipped))   # (_pend empty: in its place)
+        return None
 
     def write_tick(self, t: float, parts: tuple, to_record: Any) -> None:
-        """The tick (and its poll) kept; every ``HAND_OVER_TICKS`` ticks or ``HAND_OVER_S`` of
-        wall time their numbers written into the ring (:meth:`_write_ring`) and the child told."""
-        if self._stopped:
-            self._poll = None
-            self._dropped_loop += 1
-            return
+        """The tick kept, as the engine hands it (after its poll: :meth:`inputs`); every
+        ``HAND_OVER_TICKS`` ticks or ``HAND_OVER_S`` of wall time their numbers written into
+        the ring (:meth:`_write_ring`) and the child told."""
         pend = self._pend
-        pend.append((t, parts, to_record, self._poll))
-        self._poll = None
-        if len(pend) >= HAND_OVER_TICKS or _perf_counter() - self._handed >= HAND_OVER_S:
+        pend.append((t, parts))
+        self._to_record = to_record
+        if len(pend) >= 2 * HAND_OVER_TICKS or _perf_counter() - self._handed >= HAND_OVER_S:
             self._hand_over()
 
     def _write_ring(self) -> None:
-        """The ticks and polls kept, in order, into the ring: a tick's numbers with its poll's
+        """The polls and ticks kept, in order, into the ring: a tick's numbers with its poll's
         in one record (the child rebuilds the tick's record with
-        :func:`core.recording.base.tick_record`, the samples by their classes); a tick the ring
-        cannot hold as numbers (a value neither float nor None among the errors, a layout
-        other than the engine's), or a poll with a field that is no number, built here and
-        handed over through the pipe in its place. Written a batch at a time, so that this
-        runs warm (module docstring)."""
-        pend, self._pend = self._pend, []
-        if self._poll is not None:
-            pend.append((self._poll,))
-            self._poll = None
-        names, ring, batch = self._names, self._ring, self._batch
+        :func:`core.recording.base.tick_record`, the samples by their classes); a poll with
+        no tick after it alone; a tick the ring cannot hold as numbers (a value neither float
+        nor None among the errors, a layout other than the engine's), or a poll with a field
+        that is no number, built here and handed over through the pipe in its place. Written
+        a batch at a time, so that this runs warm (module docstring)."""
+        pend = self._pend.copy()
+        self._pend.clear()
+        names, ring, to_record = self._names, self._ring, self._to_record
+        poll = None
         for entry in pend:
+            if len(entry) == 3:   # a poll
+                if poll is not None:   # the one before it had no tick: alone
+                    self._ring_poll(poll)
+                poll = self._poll_entry(*entry)
+                continue
             if self._stopped:
-                self._dropped_loop += 1
+                self._dropped_loop += 1 if poll is None else 2
+                poll = None
                 continue
-            if len(entry) == 1:
-                self._ring_poll(entry[0])
-                continue
-            t, parts, to_record, poll = entry
+            t, parts = entry
             try:
                 mode, counts, est, tau, errors = parts
-                ev = tuple(errors.values())
-                e0, e1, e2, e3 = ev
+                e0, e1, e2, e3 = ev = errors.values()
                 if type(e0) is float and type(e1) is float and type(e2) is float and type(e3) is float:
                     none = 0.0
                 else:
@@ -596,7 +594,7 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
                             none |= 1 << i
                         elif type(v) is not float:
                             raise TypeError(v)
-                    ev = tuple(0.0 if v is None else v for v in ev)
+                    e0, e1, e2, e3 = (0.0 if v is None else v for v in ev)
                     none = float(none)
                 m = names.get(mode)
                 if m is None:
@@ -611,25 +609,31 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
                     if off < 0:
                         self._dropped_loop += 1
                         continue
-                    _TICK_HEAD.pack_into(ring, off, _TICK, t, m, ek, *counts, *e, *tau, *ev, none,
-                                         *_NO_POLL)
+                    _TICK_HEAD.pack_into(ring, off, _TICK, t, m, ek, *counts, *e, *tau,
+                                         e0, e1, e2, e3, none, *_NO_POLL)
                     self._head += 288
                 else:
                     (num, getters, _, row, nbytes), pt, armed, samples = poll
                     off = self._room(288 + nbytes)
                     if off < 0:
                         self._dropped_loop += 2
+                        poll = None
                         continue
-                    row.pack_into(ring, off, _TICK, t, m, ek, *counts, *e, *tau, *ev, none,
-                                  num, pt, armed, *_chain(map(_fields_of, getters, samples)))
+                    row.pack_into(ring, off, _TICK, t, m, ek, *counts, *e, *tau, e0, e1, e2, e3,
+                                  none, num, pt, armed, *_chain(map(_fields_of, getters, samples)))
                     self._head += 288 + nbytes
+                    poll = None
             except (TypeError, ValueError, AttributeError, struct.error):
                 if poll is not None:   # its poll first, alone (or through the pipe)
                     self._ring_poll(poll)
-                batch.append((self._head, 0, ("tick", t, (to_record(*parts),), _built)))
+                    poll = None
+                # (self._batch: a wait for the ring's room hands the batch over, and a new one begins)
+                self._batch.append((self._head, 0, ("tick", t, (to_record(*parts),), _built)))
+        if poll is not None:   # (a hand-over between a poll and its tick: an item of the pipe)
+            self._ring_poll(poll)
 
     def _ring_poll(self, poll: tuple) -> None:
-        """A poll kept (:meth:`_keep_poll`) written into the ring alone, with no tick's record
+        """A ring poll (:meth:`_poll_entry`) written into the ring alone, with no tick's record
         (a poll with a field that is no number through the pipe, in its place)."""
         (num, getters, row, _, nbytes), pt, armed, samples = poll
         try:
@@ -640,7 +644,7 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
             row.pack_into(self._ring, off, _POLL, num, pt, armed,
                           *_chain(map(_fields_of, getters, samples)))
         except (TypeError, ValueError, struct.error):   # no number, or too long: the pipe
-            self._batch.append((self._head, 0, ("poll", pt, armed != 0.0, samples, 0, 0)))
+            self._batch.append((self._head, 0, ("poll", pt, armed != 0.0, tuple(samples), 0, 0)))
             return
         self._head += 32 + nbytes
 
@@ -769,6 +773,7 @@ class _Tap(TapLink):
     def __init__(self, link: Any, recorder: "ProcessRecorder") -> None:
         super().__init__(link, recorder)
         self.now = link.now
+        self._pend = recorder._pend   # (the one list, never replaced: _write_ring empties it)
 
     def __getattr__(self, name: str) -> Any:
         value = getattr(self._link, name)
@@ -781,14 +786,12 @@ class _Tap(TapLink):
         return eng.t if eng is not None else self._link.now()
 
     def poll(self) -> list:
+        """The link's samples, kept as they are for the next hand-over
+        (:meth:`ProcessRecorder.inputs`, in line: the recorder's work is done a batch at a time)."""
         link = self._link
         samples = link.poll()
-        rec = self._rec
-        sig = rec._sigs.get(tuple(map(type, samples)))
-        if sig is not None and not rec._stopped:   # nearly every poll: kept for its tick's record
-            rec._keep_poll(sig, self._time(), link.armed, samples)
-        else:
-            rec.inputs(self._time(), samples, link.armed)
+        eng = self._rec._engine
+        self._pend.append((samples, link.armed, eng.t if eng is not None else link.now()))
         return samples
 
 
