@@ -22,13 +22,14 @@ tick work time over all its ticks. Reported: the median over the runs of each, o
 on / off of those medians, and the median of the paired on - off differences; then
 ``sonarservo replay`` of the last recording: x real time.
 
-``--child`` (not available since the recorder's ring: its captured pipe stream no longer
-holds the ticks and polls; bench/bench_record_lockstep.py gives the child's CPU): the lockstep
-recorder's child alone (:mod:`core.recording.process`, what
+``--child``: the lockstep recorder's child alone (:mod:`core.recording.process`, what
 ``sonarservo run --record`` writes with). A ``--duration`` s run of paper-calm seed
-``--seed`` is recorded once, the byte stream its loop hands the child kept; then that same
-stream is fed, ``--repeats`` times, to the child's recorder (``_ChildRecorder``, its
-unpickling, ``feed`` and ``_after_batch`` as ``_child`` calls them, to a real file) in a fresh
+``--seed`` is recorded once, what its loop hands the child kept (the pipe's messages, and
+with each the ring's bytes it tells the child of: the ticks', polls' and pixels' records);
+then that same stream is fed, ``--repeats`` times, to the child's recorder (``_ChildRecorder``
+and the ring's reader ``_RingReader`` over a ring of the feeding process, the ring's bytes put
+where the loop wrote them before each message (not timed), the items, ``feed`` and
+``_after_batch`` as ``_child`` calls them, to a real file) in a fresh
 process of this tree and of ``--compare-tree DIR``'s (another checkout's ``core``),
 alternated; CPU time of that thread (``time.thread_time``), ms per simulated second, and the
 child's imports (its start-up) measured apart. The files are then compared message for
@@ -149,26 +150,48 @@ def one(duration: float, path: str | None) -> tuple[np.ndarray, np.ndarray, np.n
 
 def capture(duration: float, seed: int, stream: str) -> float:
     """Record a ``duration`` s lockstep run of paper-calm (``sonarservo run paper-calm --seed
-    SEED --record``) and keep in ``stream`` the bytes its loop handed the recorder's child
-    (the pipe's own framing: an 8-byte length, a pickle); returns the simulated seconds."""
+    SEED --record``) and keep in ``stream`` what its loop handed the recorder's child: each
+    message of the pipe (an 8-byte length, its pickle) and after it the bytes of the ring the
+    message told the child of (the ticks', polls' and pixels' records since the head told
+    before: an 8-byte start, an 8-byte length, the bytes); returns the simulated seconds."""
     import core.recording.process as P
     from sim.experiments.run import run_scenario
     from sim.scenario import load_scenario
-    dumps = P._dumps
+    dumps, init = P._dumps, P.ProcessRecorder.__init__
     kept: list = []
+    made: list = []
+    told = [0]
+
+    def keep(self, *a, **kw):
+        made.append(self)
+        init(self, *a, **kw)
+
+    def ring_bytes(rec, head: int) -> bytes:
+        """The ring's bytes from the head told before to ``head`` (round its end if need be)."""
+        size, out, at = P.RING_BYTES, [], told[0]
+        while at < head:
+            off = at & (size - 1)
+            n = min(head - at, size - off)
+            out.append(bytes(rec._ring[P._RING_AT + off:P._RING_AT + off + n]))
+            at += n
+        return b"".join(out)
 
     def tee(obj):
         data = dumps(obj)
-        kept.append(P._LEN.pack(len(data)) + data)
+        chunk, start = b"", told[0]
+        if type(obj) is tuple and obj and obj[0] == "items" and made:
+            chunk = ring_bytes(made[-1], obj[1])
+            told[0] = obj[1]
+        kept.append(P._LEN.pack(len(data)) + data + P._LEN.pack(start) + P._LEN.pack(len(chunk)) + chunk)
         return data
-    P._dumps = tee
+    P._dumps, P.ProcessRecorder.__init__ = tee, keep
     tmp = tempfile.mkdtemp(prefix="bench-record-child-")
     _TMP.append(tmp)
     try:
         run_scenario(load_scenario("paper-calm"), seed, duration, keep_series=False,
                      record=os.path.join(tmp, "run.mcap"))
     finally:
-        P._dumps = dumps
+        P._dumps, P.ProcessRecorder.__init__ = dumps, init
     with open(stream, "wb") as fh:
         fh.write(b"".join(kept))
     return duration
@@ -176,21 +199,29 @@ def capture(duration: float, seed: int, stream: str) -> float:
 
 def feed(stream: str, out: str) -> dict:
     """The child's work on ``stream`` (:func:`capture`'s), in this thread, into ``out``: each
-    message unpickled, its items fed to the child's recorder, a batch's end as ``_child``
-    has it, the close; thread CPU s of it, and the file's counters."""
+    message unpickled, the ring's bytes it told of put into a ring of this process (their
+    copying not timed), its items fed to the child's recorder in their places among the
+    ring's records (``_RingReader``), a batch's end as ``_child`` has it, the close; thread
+    CPU s of it, and the file's counters."""
     import core.recording.process as P
     with open(stream, "rb") as fh:
         data = fh.read()
-    frames, at = [], 0
+    frames, at, L = [], 0, P._LEN
     while at < len(data):
-        n = P._LEN.unpack_from(data, at)[0]
-        frames.append(data[at + 8:at + 8 + n])
-        at += 8 + n
-    _, frame_every, max_frames, flush_s, _ = pickle.loads(frames[0])
+        n = L.unpack_from(data, at)[0]
+        raw = data[at + 8:at + 8 + n]
+        start, k = L.unpack_from(data, at + 8 + n)[0], L.unpack_from(data, at + 16 + n)[0]
+        frames.append((raw, start, data[at + 24 + n:at + 24 + n + k]))
+        at += 24 + n + k
+    first = pickle.loads(frames[0][0])
+    frame_every, max_frames, flush_s, size = first[1], first[2], first[3], first[-1]
+    fd, mm = P._shared_ring(size)
     c0 = time.thread_time()
+    copying = 0.0
     rec = P._ChildRecorder(out, frame_every=frame_every, max_pending_frames=max_frames,
                            flush_s=flush_s, lossless=True)
-    for raw in frames[1:]:
+    ring = P._RingReader(rec, fd, size)
+    for raw, start, chunk in frames[1:]:
         msg = pickle.loads(raw)
         if msg[0] == "close":
             break
@@ -198,11 +229,28 @@ def feed(stream: str, out: str) -> dict:
             if rec._anchor is None:
                 rec._anchor = msg[1]
             continue
-        for ns, item in msg[1]:
-            rec.feed(ns, item)
+        c1 = time.thread_time()
+        pos, view = start, memoryview(chunk)
+        while view:   # the bytes where the loop wrote them (round the ring's end)
+            off = pos & (size - 1)
+            n = min(len(view), size - off)
+            mm[P._RING_AT + off:P._RING_AT + off + n] = view[:n]
+            view, pos = view[n:], pos + n
+        copying += time.thread_time() - c1
+        _, head, batch = msg
+        for pos, ns, item in batch:   # as _child: each in its place among the ring's records
+            ring.read(pos)
+            if item[0] == "name":
+                ring.names[int(item[1])] = item[2]
+            else:
+                if item[0] == "poll":
+                    item = ring.frames(item)
+                rec.feed(ns, item)
+        ring.read(head)
         rec._after_batch()
     rec.close()
-    cpu = time.thread_time() - c0
+    cpu = time.thread_time() - c0 - copying
+    mm.close()
     st = rec.status()
     return {"cpu": cpu, "messages": st["messages"], "bytes": os.path.getsize(out),
             "failure": st["failure"], "error": st["error"]}
@@ -334,13 +382,7 @@ def main() -> int:
     ap.add_argument("--root", metavar="DIR", help=argparse.SUPPRESS)
     a = ap.parse_args()
     if a.child:
-        # the captured pipe stream no longer holds the ticks and polls: since the recorder's
-        # ring (core/recording/process.py) they go through shared memory, which the capture
-        # does not keep, so a feed of it would time the rare items only
-        print("bench_record.py --child: not available since the recorder's ring (the ticks and polls "
-              "no longer go through the pipe it captures); the child's CPU is "
-              "bench/bench_record_lockstep.py's 'recorder process CPU' line", file=sys.stderr)
-        return 2
+        return _child(a)
     from tools.replay import load_inputs, replay
     # as `sonarservo core` runs its loop (core/server.py): the GIL handed back within 0.5 ms
     sys.setswitchinterval(0.0005)
