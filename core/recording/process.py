@@ -358,7 +358,8 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
         self._names: dict = {}      # a mode, the samples' or the errors' keys -> its number
         self.ring_waits = 0         # times the loop waited for the child to read the ring
         self._sigs: dict = {}       # a poll's sample classes -> how the ring holds them (None: it does not)
-        # the polls (samples, armed, t) and ticks (t, parts) to write into the ring, in order,
+        # the polls (samples, armed, t), ticks (t, parts) and fixes (fix, its record's
+        # builder, None, None) to write into the ring or the pipe, in order,
         # as the loop handed them (nothing done with them in the tick: it runs cold there);
         # the one list (the tap appends to it)
         self._pend: list = []
@@ -572,10 +573,23 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
         names, ring, to_record = self._names, self._ring, self._to_record
         poll = None
         for entry in pend:
-            if len(entry) == 3:   # a poll
+            kind = len(entry)
+            if kind == 3:   # a poll
                 if poll is not None:   # the one before it had no tick: alone
                     self._ring_poll(poll)
                 poll = self._poll_entry(*entry)
+                continue
+            if kind == 4:   # a fix, through the pipe after the poll before it (alone)
+                if poll is not None:
+                    self._ring_poll(poll)
+                    poll = None
+                fix, fix_record = entry[0], entry[1]
+                try:
+                    record = fix_record(fix)
+                except Exception:  # noqa: BLE001 - as the writer thread: counted, never raised
+                    self._dropped_loop += 1
+                    continue
+                self._put(("rec", "fix", fix.t, record))
                 continue
             if self._stopped:
                 self._dropped_loop += 1 if poll is None else 2
@@ -649,8 +663,10 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
         self._head += 32 + nbytes
 
     def write_fix(self, fix: Any, to_record: Any) -> None:
-        """A wall fix (frozen): its record, built here, as the writer would build it."""
-        self._put(("rec", "fix", fix.t, to_record(fix)))
+        """A wall fix (frozen) kept, in its place among the polls and ticks; its record built at
+        the hand-over (:meth:`_write_ring`), as the writer thread builds it, and handed over
+        through the pipe."""
+        self._pend.append((fix, to_record, None, None))
 
     def _pixels_in_ring(self, frame: M.SonarFrame) -> Any:
         """``frame`` with its pixels written into the ring (the frame as it is, pixels and all,
