@@ -18,10 +18,12 @@ poll before it (each gyro, attitude, DVL and depth sample's fields, the classes 
 and each sonar frame's pixels. No Python object is pickled for them: the child rebuilds the
 tick's record (:func:`core.recording.base.tick_record` and ``estimate_record``, the rules'
 one home, which the engine's own records use) and the samples (their classes' slots) from
-the numbers. The loop keeps a tick's values until ``HAND_OVER_TICKS`` ticks (or
-``HAND_OVER_S`` of wall time) have gathered and writes them then, in one go: done at each
-tick's end, among the tick's own code and values, the same writing cost the loop 4-5x as
-much. **The pipe**: everything else, rare (the journal's mode changes, alerts and commands,
+the numbers. The loop keeps what it is handed as it is (the tap's poll one append of the
+link's list, its armed and time; a tick its parts; a fix the fix) until ``HAND_OVER_TICKS``
+ticks (or ``HAND_OVER_S`` of wall time) have gathered, and sorts and writes them then, in one
+warm loop: done in each tick, among the tick's own code and values (a poll's classes, its
+fields, the tick's row packed at once), the same work cost the loop several times as much.
+**The pipe**: everything else, rare (the journal's mode changes, alerts and commands,
 the configuration and state records, the fixes, the health rows, a poll with a frame (its
 fields; its pixels are in the ring) or with any other sample, the table's new names, a tick
 whose values are not all floats), pickled a batch at a time (:class:`_LoopPickler`: frozen
@@ -151,6 +153,35 @@ def _shared_ring(size: int) -> tuple[int, mmap.mmap]:
         fd = os.dup(tempfile.TemporaryFile().fileno())
     os.ftruncate(fd, _RING_AT + size)
     return fd, mmap.mmap(fd, _RING_AT + size)
+
+
+def _fill(ring: mmap.mmap) -> None:
+    """The ring's pages made and mapped into this process before the loop writes them (each
+    page the loop writes first would otherwise cost it a page fault): the kernel copies zeros
+    into the whole mapping (``os.readv`` from ``/dev/zero``, the GIL released), in a thread of
+    its own beside the loop's start-up. Where that cannot be done, the pages are made as the
+    loop writes them, as before."""
+    try:
+        fd = os.open("/dev/zero", os.O_RDONLY)
+    except OSError:   # pragma: no cover - not Linux
+        return
+    view = memoryview(ring)
+    try:
+        at = 0
+        while at < len(view):
+            part = view[at:]
+            try:
+                n = os.readv(fd, [part])
+            finally:
+                part.release()
+            if n <= 0:
+                break
+            at += n
+    except OSError:
+        pass
+    finally:
+        view.release()
+        os.close(fd)
 
 
 class _PixelsInRing:
@@ -352,6 +383,11 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
         os.close(lock._fd)          # the child's copy holds the lock
         lock._fd = None
         os.close(ring_fd)           # (the mapping stays)
+        # the ring's pages made beside the loop's start-up, done before the loop first writes
+        # it (_write_ring joins it)
+        self._filling: threading.Thread | None = threading.Thread(
+            target=_fill, args=(self._ring,), name="core-recorder-ring", daemon=True)
+        self._filling.start()
         self._head = 0              # bytes written into the ring (its offset: modulo RING_BYTES)
         self._told = 0              # ... and told to the child
         self._limit = RING_BYTES    # the head may reach this without reading the child's tail
@@ -568,6 +604,9 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
         nor None among the errors, a layout other than the engine's), or a poll with a field
         that is no number, built here and handed over through the pipe in its place. Written
         a batch at a time, so that this runs warm (module docstring)."""
+        if self._filling is not None:   # (done long before: its ~8 MB take some ms)
+            self._filling.join()
+            self._filling = None
         pend = self._pend.copy()
         self._pend.clear()
         names, ring, to_record = self._names, self._ring, self._to_record
@@ -769,6 +808,8 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
         except ChildProcessError:
             self._proc.wait()
         self._reader.join()
+        if self._filling is not None:
+            self._filling.join()
         self._ring.close()
 
     def __enter__(self) -> "ProcessRecorder":
