@@ -215,6 +215,51 @@ def test_a_parent_that_dies_mid_run_leaves_a_finished_file(tmp_path):
     assert len(ticks) == 100 and ticks[-1].data["t"] == pytest.approx(2.0)
 
 
+def test_a_recorder_child_that_dies_while_the_loop_waits_on_it_stops_the_recording_not_the_loop(
+        tmp_path, monkeypatch):
+    """paper-waves (its waves on the vehicle) recorded through a 512 kB ring whose child is
+    stopped (SIGSTOP): the loop fills the ring and waits for room; the child is then killed.
+    The loop stops waiting and runs its 6 s to the end, its mode and thrust those of the same
+    run unrecorded; the recording stops with the recorder's reason (its health row stale, saying so), what the
+    loop could no longer hand over counted as dropped, and the close returns."""
+    import os
+    import signal
+    import threading
+    from core.recording import process as P
+    from helpers import wait_for
+    monkeypatch.setattr(P, "RING_BYTES", 512 << 10)
+    rec = ProcessRecorder(tmp_path / "dead.mcap")
+    sim, link, cfg = build(load_scenario("paper-waves"), 2)
+    eng = Engine(rec.tap(link), cfg, recorder=rec)
+    rec.attach(eng, {"scenario": "paper-waves", "seed": 2})
+    eng.command({"op": "arm"})
+    assert wait_for(lambda: rec._proc.poll() is None, 30.0)
+    os.kill(rec._proc.pid, signal.SIGSTOP)
+
+    def kill_once_waited() -> None:   # the loop is waiting for the stopped child's room
+        if wait_for(lambda: rec.ring_waits > 0, 60.0):
+            os.kill(rec._proc.pid, signal.SIGKILL)
+    killer = threading.Thread(target=kill_once_waited, daemon=True)
+    killer.start()
+    run_lockstep(eng, link, 6.0)
+    killer.join(60.0)
+    assert rec.ring_waits > 0
+    assert eng.t == pytest.approx(6.0, abs=0.05)
+    # the loop flies on as an unrecorded one does: the same mode and thrust, to the bit
+    sim2, link2, cfg2 = build(load_scenario("paper-waves"), 2)
+    alone = Engine(link2, cfg2)
+    alone.command({"op": "arm"})
+    run_lockstep(alone, link2, 6.0)
+    assert eng.mode == alone.mode and eng.tau.tolist() == alone.tau.tolist() and any(eng.tau)
+    assert wait_for(lambda: rec.failure is not None, 30.0)
+    assert rec.failure.startswith("recording stopped: the recorder process exited")
+    row = rec.link_health()
+    assert row.stale and row.detail == rec.failure
+    assert rec.status()["records_dropped"] > 0
+    rec.close()
+    assert rec._proc.returncode == -signal.SIGKILL
+
+
 def _plain(x):
     """``x`` as comparable plain values: a dataclass as its class and fields, an array as its
     dtype, shape and bytes (a sonar frame's dataclass compares by identity)."""
