@@ -140,6 +140,40 @@ def test_a_tick_the_ring_cannot_hold_as_numbers_goes_through_the_pipe_in_its_pla
     assert process == thread
 
 
+class _BadFixRecords(Engine):
+    """An engine whose fix record cannot be built for every other fix (its builder raises)."""
+
+    _fixes = 0
+
+    @classmethod
+    def fix_record(cls, fix):
+        cls._fixes += 1
+        if cls._fixes % 2 == 0:
+            raise ValueError("a fix record that cannot be built")
+        return super().fix_record(fix)
+
+
+def test_a_fix_record_that_cannot_be_built_is_counted_dropped_as_the_writer_thread_counts_it(tmp_path):
+    """The lockstep recorder builds a fix's record at its hand-over, not in the tick: one whose
+    builder raises is left out and counted (``records_dropped``), the loop and the rest of the
+    file untouched, as the writer thread (which builds it in its thread) does."""
+    thread_rec = McapRecorder(tmp_path / "thread.mcap", lossless=True)
+    thread_rec.png_images = False
+    _BadFixRecords._fixes = 0
+    _record(thread_rec, 2.0, _BadFixRecords)
+    bad_thread = _BadFixRecords._fixes // 2
+    proc = ProcessRecorder(tmp_path / "process.mcap")
+    _BadFixRecords._fixes = 0
+    _record(proc, 2.0, _BadFixRecords)
+    bad = _BadFixRecords._fixes // 2
+    thread, _ = _messages(tmp_path / "thread.mcap")
+    process, _ = _messages(tmp_path / "process.mcap")
+    assert bad == bad_thread >= 3
+    assert process == thread
+    assert [t for t, _ in process].count("/sonarservo/fix") == _BadFixRecords._fixes - bad
+    assert proc.status()["records_dropped"] == thread_rec.status()["records_dropped"] == bad
+
+
 def test_every_nth_frame_only_and_a_locked_file_refused(tmp_path):
     """--record-frames 2 keeps frames 1, 3, 5, 7 of 8; a second recorder of the same file while
     the first writes it is refused with the writer's one-line reason, before any run."""
