@@ -32,7 +32,9 @@ it to the writer between the ring's records where it belongs. Every hand-over te
 how far the ring is written (its head); the child writes back in the shared memory how far it
 has read (its tail); a ring with no room for the next record makes the loop wait for the
 child (it never drops), sized so that a 120 s run does not wait while the child writes at
-about half the loop's speed.
+about half the loop's speed. Its pages are made (the kernel copying zeros into them, in a
+thread of the recorder's: :func:`_fill`) while the engine is built and warmed, before the
+loop first writes them: each would otherwise cost the loop a page fault.
 
 The child writes each batch as it comes, in its one thread (:attr:`McapRecorder.threaded`
 False), and tells the parent back, through a second pipe, which frames it wrote and its
