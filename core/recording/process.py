@@ -18,10 +18,12 @@ poll before it (each gyro, attitude, DVL and depth sample's fields, the classes 
 and each sonar frame's pixels. No Python object is pickled for them: the child rebuilds the
 tick's record (:func:`core.recording.base.tick_record` and ``estimate_record``, the rules'
 one home, which the engine's own records use) and the samples (their classes' slots) from
-the numbers. The loop keeps a tick's values until ``HAND_OVER_TICKS`` ticks (or
-``HAND_OVER_S`` of wall time) have gathered and writes them then, in one go: done at each
-tick's end, among the tick's own code and values, the same writing cost the loop 4-5x as
-much. **The pipe**: everything else, rare (the journal's mode changes, alerts and commands,
+the numbers. The loop keeps what it is handed as it is (the tap's poll one append of the
+link's list, its armed and time; a tick its parts; a fix the fix) until ``HAND_OVER_TICKS``
+ticks (or ``HAND_OVER_S`` of wall time) have gathered, and sorts and writes them then, in one
+warm loop: done in each tick, among the tick's own code and values (a poll's classes, its
+fields, the tick's row packed at once), the same work cost the loop several times as much.
+**The pipe**: everything else, rare (the journal's mode changes, alerts and commands,
 the configuration and state records, the fixes, the health rows, a poll with a frame (its
 fields; its pixels are in the ring) or with any other sample, the table's new names, a tick
 whose values are not all floats), pickled a batch at a time (:class:`_LoopPickler`: frozen
@@ -30,7 +32,9 @@ it to the writer between the ring's records where it belongs. Every hand-over te
 how far the ring is written (its head); the child writes back in the shared memory how far it
 has read (its tail); a ring with no room for the next record makes the loop wait for the
 child (it never drops), sized so that a 120 s run does not wait while the child writes at
-about half the loop's speed.
+about half the loop's speed. Its pages are made (the kernel copying zeros into them, in a
+thread of the recorder's: :func:`_fill`) while the engine is built and warmed, before the
+loop first writes them: each would otherwise cost the loop a page fault.
 
 The child writes each batch as it comes, in its one thread (:attr:`McapRecorder.threaded`
 False), and tells the parent back, through a second pipe, which frames it wrote and its
@@ -151,6 +155,35 @@ def _shared_ring(size: int) -> tuple[int, mmap.mmap]:
         fd = os.dup(tempfile.TemporaryFile().fileno())
     os.ftruncate(fd, _RING_AT + size)
     return fd, mmap.mmap(fd, _RING_AT + size)
+
+
+def _fill(ring: mmap.mmap) -> None:
+    """The ring's pages made and mapped into this process before the loop writes them (each
+    page the loop writes first would otherwise cost it a page fault): the kernel copies zeros
+    into the whole mapping (``os.readv`` from ``/dev/zero``, the GIL released), in a thread of
+    its own beside the loop's start-up. Where that cannot be done, the pages are made as the
+    loop writes them, as before."""
+    try:
+        fd = os.open("/dev/zero", os.O_RDONLY)
+    except OSError:   # pragma: no cover - not Linux
+        return
+    view = memoryview(ring)
+    try:
+        at = 0
+        while at < len(view):
+            part = view[at:]
+            try:
+                n = os.readv(fd, [part])
+            finally:
+                part.release()
+            if n <= 0:
+                break
+            at += n
+    except OSError:
+        pass
+    finally:
+        view.release()
+        os.close(fd)
 
 
 class _PixelsInRing:
@@ -352,19 +385,27 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
         os.close(lock._fd)          # the child's copy holds the lock
         lock._fd = None
         os.close(ring_fd)           # (the mapping stays)
+        # the ring's pages made beside the loop's start-up, done before the loop first writes
+        # it (_write_ring joins it)
+        self._filling: threading.Thread | None = threading.Thread(
+            target=_fill, args=(self._ring,), name="core-recorder-ring", daemon=True)
+        self._filling.start()
         self._head = 0              # bytes written into the ring (its offset: modulo RING_BYTES)
         self._told = 0              # ... and told to the child
         self._limit = RING_BYTES    # the head may reach this without reading the child's tail
         self._names: dict = {}      # a mode, the samples' or the errors' keys -> its number
         self.ring_waits = 0         # times the loop waited for the child to read the ring
         self._sigs: dict = {}       # a poll's sample classes -> how the ring holds them (None: it does not)
-        self._poll: tuple | None = None   # the tick's poll, written with the tick's record
-        self._pend: list = []       # ticks (and polls) to write into the ring, in order
+        # the polls (samples, armed, t), ticks (t, parts) and fixes (fix, its record's
+        # builder, None, None) to write into the ring or the pipe, in order,
+        # as the loop handed them (nothing done with them in the tick: it runs cold there);
+        # the one list (the tap appends to it)
+        self._pend: list = []
+        self._to_record: Any = None   # the engine's tick_record (for a tick the ring cannot hold)
         self._stopped = False       # no more items to hand over: closed, or the recording stopped
         self._batch: list = []
         self._handed = time.perf_counter()
-        self._cond = threading.Condition()
-        self._pending_frames = 0      # frames handed over, not yet written (the child tells)
+        self._lock = threading.Lock()   # the child's last report (the status thread sets it)
         self._frame_n = 0
         self._frames_dropped = 0      # frames the loop did not hand over (the recording stopped)
         self._dropped_loop = 0        # items the loop did not hand over (the recording stopped)
@@ -390,26 +431,24 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
             if msg[0] == "ready":
                 continue
             if msg[0] == "error":   # the file could not be opened after all: the recording stops
-                with self._cond:
+                with self._lock:
                     self._status = {**self._status, "failure": f"recording stopped: {msg[1]}",
                                     "error": msg[1]}
                     self._stopped = True
                 continue
-            kind, freed, status, detail, flushed_ago = msg
-            with self._cond:
-                self._pending_frames -= freed
+            # (the frames it wrote, msg[1], are not counted here: the ring's room is what
+            # bounds the frames handed over and not yet written)
+            _, _, status, detail, flushed_ago = msg
+            with self._lock:
                 self._status, self._detail = status, detail
                 self._flushed = time.monotonic() - flushed_ago
                 if status.get("failure") is not None:
                     self._stopped = True
-                self._cond.notify_all()
-        with self._cond:   # the child is gone: nothing waits on it any more
-            self._pending_frames = 0
+        with self._lock:   # the child is gone: nothing waits on it any more
             if self._status.get("failure") is None and not self._closed:
                 self._status = {**self._status, "failure": f"recording stopped: the recorder process "
                                                             f"exited writing {self.path}"}
             self._stopped = True
-            self._cond.notify_all()
 
     @property
     def failure(self) -> str | None:
@@ -417,9 +456,9 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
 
     # ------------------------------------------------------------------ loop thread
     def _put(self, item: tuple) -> None:
-        """``item`` for the pipe, in its place among the ring's records (the ring's head now;
-        a poll kept for its tick's record written first)."""
-        if self._pend or self._poll is not None:
+        """``item`` for the pipe, in its place among the ring's records (the ring's head now,
+        the polls and ticks kept written first)."""
+        if self._pend:
             self._write_ring()
         if self._stopped or self.failure is not None:
             self._dropped_loop += 1
@@ -429,7 +468,7 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
     def _hand_over(self) -> None:
         """The ring's head and the pipe's items since the last hand-over, in one pickle, to the
         child."""
-        if self._pend or self._poll is not None:
+        if self._pend:
             self._write_ring()
         self._handed = _perf_counter()
         if not self._batch and self._head == self._told:
@@ -523,78 +562,84 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
         return sig
 
     def inputs(self, t: float, samples: list, armed: bool) -> None:
-        """One poll's samples, as received (the tap calls it): a poll of gyro, attitude, DVL and
-        depth samples only (nearly every poll) kept, its numbers written into the ring with its
-        tick's (:meth:`write_tick`); any other through the pipe, with every Nth frame, each once
-        it has a place (the loop waits for the child: a run with no deadline drops nothing)."""
+        """One poll's samples, as received (the tap's poll keeps them so, in line), kept as
+        they are until the next hand-over, when :meth:`_write_ring` writes them (module
+        docstring)."""
+        self._pend.append((samples, armed, t))
+
+    def _poll_entry(self, samples: list, armed: bool, t: float) -> tuple | None:
+        """A poll kept (:meth:`inputs`), at the hand-over: a poll of gyro, attitude, DVL and
+        depth samples only (nearly every poll) returned as the ring writes it (its classes'
+        :meth:`_signature`, t, armed, the samples), to go with its tick's record; any other
+        through the pipe, with every Nth frame (its pixels into the ring), each once it has a
+        place (the loop waits for the child: a run with no deadline drops nothing): None."""
         if self._stopped:
             self._frames_dropped += frame_count(samples)
             self._dropped_loop += 1
-            return
+            return None
         classes = tuple(map(type, samples))
         sig = self._sigs.get(classes, 0)
         if sig == 0:
             sig = self._signature(classes)
-        if sig is None:
-            keep, _, skipped = self.kept_frames(samples)
-            if self._pend or self._poll is not None:
-                self._write_ring()   # what came before, before the pixels
-            keep = tuple(self._pixels_in_ring(s) if type(s) is M.SonarFrame else s for s in keep)
-            self._put(("poll", t, bool(armed), keep, 0, skipped))
-            return
-        if self._poll is not None:   # a poll with no tick after it: alone
-            self._pend.append((self._poll,))
-        self._poll = (sig, t, 1.0 if armed else 0.0, tuple(samples))
+        if sig is not None:
+            return sig, t, 1.0 if armed else 0.0, samples
+        keep, _, skipped = self.kept_frames(samples)
+        keep = tuple(self._pixels_in_ring(s) if type(s) is M.SonarFrame else s for s in keep)
+        self._put(("poll", t, bool(armed), keep, 0, skipped))   # (_pend empty: in its place)
+        return None
 
     def write_tick(self, t: float, parts: tuple, to_record: Any) -> None:
-        """The tick (and its poll) kept; every ``HAND_OVER_TICKS`` ticks or ``HAND_OVER_S`` of
-        wall time their numbers written into the ring (:meth:`_write_ring`) and the child told."""
-        if self._stopped:
-            self._poll = None
-            self._dropped_loop += 1
-            return
+        """The tick kept, as the engine hands it (after its poll: :meth:`inputs`); every
+        ``HAND_OVER_TICKS`` ticks or ``HAND_OVER_S`` of wall time their numbers written into
+        the ring (:meth:`_write_ring`) and the child told."""
         pend = self._pend
-        pend.append((t, parts, to_record, self._poll))
-        self._poll = None
-        if len(pend) >= HAND_OVER_TICKS or _perf_counter() - self._handed >= HAND_OVER_S:
+        pend.append((t, parts))
+        self._to_record = to_record
+        if len(pend) >= 2 * HAND_OVER_TICKS or _perf_counter() - self._handed >= HAND_OVER_S:
             self._hand_over()
 
     def _write_ring(self) -> None:
-        """The ticks and polls kept, in order, into the ring: a tick's numbers with its poll's
+        """The polls and ticks kept, in order, into the ring: a tick's numbers with its poll's
         in one record (the child rebuilds the tick's record with
-        :func:`core.recording.base.tick_record`, the samples by their classes); a tick the ring
-        cannot hold as numbers (a value neither float nor None among the errors, a layout
-        other than the engine's), or a poll with a field that is no number, built here and
-        handed over through the pipe in its place. Written a batch at a time, so that this
-        runs warm (module docstring)."""
-        pend, self._pend = self._pend, []
-        if self._poll is not None:
-            pend.append((self._poll,))
-            self._poll = None
-        names, ring, batch = self._names, self._ring, self._batch
+        :func:`core.recording.base.tick_record`, the samples by their classes); a poll with
+        no tick after it alone; a tick the ring cannot hold as numbers (a value neither float
+        nor None among the errors, a layout other than the engine's), or a poll with a field
+        that is no number, built here and handed over through the pipe in its place. Written
+        a batch at a time, so that this runs warm (module docstring)."""
+        if self._filling is not None:   # (done long before: its ~8 MB take some ms)
+            self._filling.join()
+            self._filling = None
+        pend = self._pend.copy()
+        self._pend.clear()
+        names, ring, to_record = self._names, self._ring, self._to_record
+        poll = None
         for entry in pend:
-            if self._stopped:
-                self._dropped_loop += 1
+            kind = len(entry)
+            if kind == 3:   # a poll
+                if poll is not None:   # the one before it had no tick: alone
+                    self._ring_poll(poll)
+                poll = self._poll_entry(*entry)
                 continue
-            if len(entry) == 1:
-                (num, getters, row, _, nbytes), pt, armed, samples = entry[0]
+            if kind == 4:   # a fix, through the pipe after the poll before it (alone)
+                if poll is not None:
+                    self._ring_poll(poll)
+                    poll = None
+                fix, fix_record = entry[0], entry[1]
                 try:
-                    off = self._room(32 + nbytes)
-                    if off < 0:
-                        self._dropped_loop += 1
-                        continue
-                    row.pack_into(ring, off, _POLL, num, pt, armed,
-                                  *_chain(map(_fields_of, getters, samples)))
-                except (TypeError, ValueError, struct.error):   # no number, or too long: the pipe
-                    batch.append((self._head, 0, ("poll", pt, armed != 0.0, samples, 0, 0)))
+                    record = fix_record(fix)
+                except Exception:  # noqa: BLE001 - as the writer thread: counted, never raised
+                    self._dropped_loop += 1
                     continue
-                self._head += 32 + nbytes
+                self._put(("rec", "fix", fix.t, record))
                 continue
-            t, parts, to_record, poll = entry
+            if self._stopped:
+                self._dropped_loop += 1 if poll is None else 2
+                poll = None
+                continue
+            t, parts = entry
             try:
                 mode, counts, est, tau, errors = parts
-                ev = tuple(errors.values())
-                e0, e1, e2, e3 = ev
+                e0, e1, e2, e3 = ev = errors.values()
                 if type(e0) is float and type(e1) is float and type(e2) is float and type(e3) is float:
                     none = 0.0
                 else:
@@ -604,7 +649,7 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
                             none |= 1 << i
                         elif type(v) is not float:
                             raise TypeError(v)
-                    ev = tuple(0.0 if v is None else v for v in ev)
+                    e0, e1, e2, e3 = (0.0 if v is None else v for v in ev)
                     none = float(none)
                 m = names.get(mode)
                 if m is None:
@@ -619,36 +664,50 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
                     if off < 0:
                         self._dropped_loop += 1
                         continue
-                    _TICK_HEAD.pack_into(ring, off, _TICK, t, m, ek, *counts, *e, *tau, *ev, none,
-                                         *_NO_POLL)
+                    _TICK_HEAD.pack_into(ring, off, _TICK, t, m, ek, *counts, *e, *tau,
+                                         e0, e1, e2, e3, none, *_NO_POLL)
                     self._head += 288
                 else:
                     (num, getters, _, row, nbytes), pt, armed, samples = poll
                     off = self._room(288 + nbytes)
                     if off < 0:
                         self._dropped_loop += 2
+                        poll = None
                         continue
-                    row.pack_into(ring, off, _TICK, t, m, ek, *counts, *e, *tau, *ev, none,
-                                  num, pt, armed, *_chain(map(_fields_of, getters, samples)))
+                    row.pack_into(ring, off, _TICK, t, m, ek, *counts, *e, *tau, e0, e1, e2, e3,
+                                  none, num, pt, armed, *_chain(map(_fields_of, getters, samples)))
                     self._head += 288 + nbytes
+                    poll = None
             except (TypeError, ValueError, AttributeError, struct.error):
                 if poll is not None:   # its poll first, alone (or through the pipe)
-                    rest, cur = self._pend, self._poll
-                    self._pend, self._poll = [(poll,)], None
-                    self._write_ring()
-                    self._pend, self._poll = rest, cur
-                batch.append((self._head, 0, ("tick", t, (to_record(*parts),), _built)))
+                    self._ring_poll(poll)
+                    poll = None
+                # (self._batch: a wait for the ring's room hands the batch over, and a new one begins)
+                self._batch.append((self._head, 0, ("tick", t, (to_record(*parts),), _built)))
+        if poll is not None:   # (a hand-over between a poll and its tick: an item of the pipe)
+            self._ring_poll(poll)
+
+    def _ring_poll(self, poll: tuple) -> None:
+        """A ring poll (:meth:`_poll_entry`) written into the ring alone, with no tick's record
+        (a poll with a field that is no number through the pipe, in its place)."""
+        (num, getters, row, _, nbytes), pt, armed, samples = poll
+        try:
+            off = self._room(32 + nbytes)
+            if off < 0:
+                self._dropped_loop += 1
+                return
+            row.pack_into(self._ring, off, _POLL, num, pt, armed,
+                          *_chain(map(_fields_of, getters, samples)))
+        except (TypeError, ValueError, struct.error):   # no number, or too long: the pipe
+            self._batch.append((self._head, 0, ("poll", pt, armed != 0.0, tuple(samples), 0, 0)))
+            return
+        self._head += 32 + nbytes
 
     def write_fix(self, fix: Any, to_record: Any) -> None:
-        """A wall fix (frozen): its record, built here, as the writer would build it."""
-        self._put(("rec", "fix", fix.t, to_record(fix)))
-
-    def _frame_place(self) -> bool:
-        """A place for a frame, at once: its pixels go into the ring, whose room is what bounds
-        the frames handed over and not yet written (the loop waits for room there)."""
-        with self._cond:
-            self._pending_frames += 1
-        return True
+        """A wall fix (frozen) kept, in its place among the polls and ticks; its record built at
+        the hand-over (:meth:`_write_ring`), as the writer thread builds it, and handed over
+        through the pipe."""
+        self._pend.append((fix, to_record, None, None))
 
     def _pixels_in_ring(self, frame: M.SonarFrame) -> Any:
         """``frame`` with its pixels written into the ring (the frame as it is, pixels and all,
@@ -705,7 +764,7 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
     def status(self) -> dict:
         """The child's counters (:meth:`core.recording.writer.McapRecorder.status`) with the
         loop's own drops added."""
-        with self._cond:
+        with self._lock:
             st = dict(self._status)
         st["frames_dropped"] += self._frames_dropped
         st["records_dropped"] += self._dropped_loop
@@ -751,6 +810,8 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
         except ChildProcessError:
             self._proc.wait()
         self._reader.join()
+        if self._filling is not None:
+            self._filling.join()
         self._ring.close()
 
     def __enter__(self) -> "ProcessRecorder":
@@ -771,6 +832,7 @@ class _Tap(TapLink):
     def __init__(self, link: Any, recorder: "ProcessRecorder") -> None:
         super().__init__(link, recorder)
         self.now = link.now
+        self._pend = recorder._pend   # (the one list, never replaced: _write_ring empties it)
 
     def __getattr__(self, name: str) -> Any:
         value = getattr(self._link, name)
@@ -783,18 +845,12 @@ class _Tap(TapLink):
         return eng.t if eng is not None else self._link.now()
 
     def poll(self) -> list:
+        """The link's samples, kept as they are for the next hand-over
+        (:meth:`ProcessRecorder.inputs`, in line: the recorder's work is done a batch at a time)."""
         link = self._link
         samples = link.poll()
-        rec = self._rec
-        sig = rec._sigs.get(tuple(map(type, samples)))
-        if sig is not None and not rec._stopped:   # nearly every poll: kept for its tick's record
-            if rec._poll is not None:
-                rec._pend.append((rec._poll,))
-            eng = rec._engine
-            rec._poll = (sig, eng.t if eng is not None else link.now(), 1.0 if link.armed else 0.0,
-                         tuple(samples))
-            return samples
-        rec.inputs(self._time(), samples, link.armed)
+        eng = self._rec._engine
+        self._pend.append((samples, link.armed, eng.t if eng is not None else link.now()))
         return samples
 
 
