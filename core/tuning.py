@@ -315,12 +315,9 @@ class TuningJournal:
         self.segments: deque[dict] = deque(maxlen=200)  # closed rows, oldest first
         self._seg: _Segment | None = None
         self._first: dict | None = None
+        #: the setpoint and gains the last tick saw (by identity; (None, None) after a
+        #: restore: compared by value at the next tick)
         self._objs: tuple = (None, None)
-        #: (setpoint, gains, the open segment's figures) as the last tick left them: a control
-        #: law that takes a tick into the journal in its own compiled call does so only while
-        #: the setpoint and gains in force are these (:func:`core.control.control_tick`; the
-        #: engine's ``_follow``), else the journal's :meth:`on_tick` takes the tick itself
-        self.law_segment: tuple = (None, None, None)
         self._errors_prev: dict = {}
         #: the step test: {"state": idle|holding|done|aborted, ...} (telemetry ``step``)
         self.step: dict = {"state": "idle"}
@@ -343,7 +340,16 @@ class TuningJournal:
         if self._seg is not None:   # (a recording made before the figures were one array)
             self._seg = _Segment.from_layout_before(self._seg)
         self._objs = (None, None)
-        self.law_segment = (None, None, None)
+
+    @property
+    def law_segment(self) -> tuple:
+        """(setpoint, gains, the open segment's figures) as the last tick left them: a control
+        law that takes a tick into the journal in its own compiled call does so only while
+        the setpoint and gains in force are these (:func:`core.control.control_tick`; the
+        engine's ``_follow``), else the journal's :meth:`on_tick` takes the tick itself;
+        (None, None, None) before the first tick and after a restore."""
+        sp, gains = self._objs
+        return (None, None, None) if sp is None else (sp, gains, self._seg.stats)
 
     # ------------------------------------------------------------------ per tick
     def on_tick(self, t: float, mode: str, setpoint: Any, gains: Any, errors: dict, tau: Any,
@@ -360,7 +366,6 @@ class TuningJournal:
             if self._seg is None or any(abs(v - self._seg.params.get(k, math.inf)) > _EPS
                                         for k, v in params.items()):
                 self._new_segment(t, params, fixes_rejected)
-            self.law_segment = (setpoint, gains, self._seg.stats)
         seg = self._seg
         seg.t_last = t
         if not taken:

@@ -146,8 +146,6 @@ NOT_STATE: dict[str, dict[str, tuple[str, str]]] = {
         "_record": (CONFIG, "wiring: the engine's recorder"),
         "_objs": (DERIVED, "the setpoint and gains last seen, by identity: compared by value "
                            "when they differ"),
-        "law_segment": (DERIVED, "_objs and the open segment's figures, for the control law's "
-                                 "compiled call to take a tick into (None after a restore)"),
     },
 }
 
