@@ -146,10 +146,9 @@ class Engine(ModeLadder, ControlLaws, Perception, LostWall, Evasion, Ident, Watc
         self._sat_alerted = False
         self.errors = {"e_x": None, "e_psi_deg": None, "e_z": None, "e_ydot": None}
         #: within a tick, between its thrust decision and its law: the tick's time for the
-        #: law to take the tick into the tuning journal (NaN otherwise, or once taken),
-        #: whether the tick's thrust is sent, and whether the law took the tick
-        #: (core.engine.laws._follow)
-        self._journal_t, self._thrust_on, self._journal_taken = math.nan, False, False
+        #: law to take the tick into the tuning journal (NaN otherwise, or once the law took
+        #: it: core.engine.laws._follow) and whether the tick's thrust is sent
+        self._journal_t, self._thrust_on = math.nan, False
         #: the along-wall speed the last tick steered to, m/s (None: nothing held; _control)
         self.ydot_d_in_force: float | None = None
         #: SEARCHING's dead-reckoned position hold (core.station), None until station keeping
@@ -280,15 +279,15 @@ class Engine(ModeLadder, ControlLaws, Perception, LostWall, Evasion, Ident, Watc
         mode = ms.mode
         # whether this tick's thrust is sent: judged once, before the law (which changes
         # neither the mode nor the arm), so that the law's compiled call can take the tick
-        # into the tuning journal as it is sent (_follow; it then sets _journal_taken)
+        # into the tuning journal as it is sent (_follow; it then sets _journal_t NaN)
         thrust_on = False if (not (ms.operator_armed and link.armed) or mode == DISARMED or (
             mode == FAILSAFE and ms.failsafe.keep_clear != "hold")) else True
-        self._journal_t, self._thrust_on, self._journal_taken = t, thrust_on, False
+        self._journal_t, self._thrust_on = t, thrust_on
         try:
             tau = self._control(est)
+            taken = self._journal_t != self._journal_t   # (NaN: the law took the tick)
         finally:   # (only within the tick's law, also when it raises)
             self._journal_t = _NAN
-        taken = self._journal_taken
         if not thrust_on:
             tau, tau_f = np.zeros(4), _ZERO4  # disarmed (or a zero-thrust failsafe): zero thrust
         else:

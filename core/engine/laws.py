@@ -108,14 +108,14 @@ class ControlLaws:
         call (:func:`core.control.control_tick`), with the thrust as the tick sends it
         (``_thrust_on``; zero when it is not finite), while the setpoint and gains in force
         are the ones the journal holds (:attr:`core.tuning.TuningJournal.law_segment`);
-        ``_journal_taken`` is then set (and ``_journal_t`` NaN: once a tick), and the
-        journal's ``on_tick`` takes the rest of the tick."""
+        ``_journal_t`` is then NaN (once a tick: the engine's tick reads so that the law
+        took it), and the journal's ``on_tick`` takes the rest of the tick."""
         f = self.follower
         sp, seg, t = f.setpoint, None, self._journal_t
         if x_d is None and t == t:   # (t NaN: not within a tick, or taken)
             ls = self.tuning.law_segment
             if ls[0] is sp and ls[1] is f.gains:
-                seg, self._journal_t, self._journal_taken = ls[2], _NAN, True
+                seg, self._journal_t = ls[2], _NAN
         tau, self.tau_raw, self.saturated, _, _, e_x, e_psi, e_z, e_ydot, self.tau_i = f.tick(
             est.x, est.psi, est.z, est.phi, est.theta, est.u, est.v, est.w, est.r,
             self.config.period_s, x_d, z_d, ydot_d, seg, t, self._thrust_on, True)

@@ -97,11 +97,10 @@ NOT_STATE: dict[str, dict[str, tuple[str, str]]] = {
         "_report_to": (CONFIG, "wiring: that link's report method, or None"),
         "_report_error": (EPHEMERAL, "the last failure of the link's report (display)"),
         "_journal_t": (EPHEMERAL, "within a tick only: its time for the law to take it into "
-                                  "the tuning journal (NaN between ticks)"),
+                                  "the tuning journal (NaN between ticks, and once the law "
+                                  "took it)"),
         "_thrust_on": (EPHEMERAL, "within a tick only: whether its thrust is sent, judged "
                                   "before its law"),
-        "_journal_taken": (EPHEMERAL, "within a tick only: its law took it into the tuning "
-                                      "journal"),
     },
     "follower": {
         "lever_arm": (CONFIG, "EngineConfig.lever_arm"),
