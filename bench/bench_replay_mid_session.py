@@ -30,9 +30,13 @@ sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
 from core.engine import Engine  # noqa: E402
 from core.engine.state import snapshot  # noqa: E402
+from core.recording.base import SAMPLE_DEVICES  # noqa: E402
 from core.server import CoreService  # noqa: E402
 from sim.scenario import BUILTINS, build, parse_scenario  # noqa: E402
 from tools.replay import load_inputs, replay  # noqa: E402
+
+#: where the tick's sonar samples are in ``Engine._tick_samples`` (``SAMPLE_DEVICES``)
+_SONAR = SAMPLE_DEVICES.index("sonar")
 
 SCENARIO = BUILTINS["paper-waves"] + """
 [current]
@@ -64,7 +68,7 @@ def session(tmp: Path, seed: int, duration: float) -> tuple[Path, Engine, list[s
             rec = svc.recording
             if rec is not None:
                 modes.append(str(eng.mode))
-                seen[0] += eng._samples_tick["sonar"]
+                seen[0] += eng._tick_samples[_SONAR]   # (the tick's sonar samples)
                 while seen[0] - rec.status()["frames"] >= 7:   # a real-time recorder drops at 8
                     time.sleep(0.002)
 

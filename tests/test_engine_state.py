@@ -13,9 +13,13 @@ import pytest
 from core.engine import Engine
 from core.engine.state import (COMPONENTS, ENGINE_STATE, NOT_STATE, EngineState, StateError,
                                component, decode, encode, restore, snapshot)
+from core.recording.base import SAMPLE_DEVICES
 from core.server import CoreService
 from sim.scenario import BUILTINS, build, parse_scenario
 from tools.replay import ReplayLink, format_report, load_inputs, replay
+
+#: where the tick's sonar samples are in ``Engine._tick_samples`` (``SAMPLE_DEVICES``)
+_SONAR = SAMPLE_DEVICES.index("sonar")
 
 #: paper-calm in a 0.1 m/s current across the wall, the sonar silent for 4 s from t = 9.5 s
 SCENARIO = BUILTINS["paper-calm"] + """
@@ -58,7 +62,7 @@ class Session:
             if rec is not None:
                 # the real-time recorder drops a frame when 8 wait: this lockstep loop runs far
                 # faster than real time, so it waits while 7 are unwritten (the recorder's counter)
-                self.frames_seen += eng._samples_tick["sonar"]
+                self.frames_seen += eng._tick_samples[_SONAR]   # (the tick's sonar samples)
                 t0 = time.monotonic()
                 while self.frames_seen - rec.status()["frames"] >= 7:
                     assert time.monotonic() - t0 < 30.0, "the recorder does not write"

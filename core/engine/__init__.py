@@ -42,7 +42,6 @@ from core.control import NominalModel, WallFollower
 from core.detect import WallDetector, WallFix, WallLine
 from core.fusion import ConsistencyMonitor, Estimate, WallEstimator
 from core.link import Link
-from core.recording.base import SAMPLE_DEVICES   # the tick record's samples' devices, in order
 from core.messages import (AttitudeSample, AutopilotState, AutopilotText, DepthSample, DeviceRefusal,
                            DvlSample, GyroSample, SonarBeam, SonarDetection, SonarFrame)
 from core.tuning import TuningJournal
@@ -172,7 +171,8 @@ class Engine(ModeLadder, ControlLaws, Perception, LostWall, Evasion, Ident, Watc
         # start the estimator's history at the link's current time, so that a frame captured
         # before the first tick (e.g. at t = 0, delivered after the sonar latency) can be used
         self.estimate = self.fusion.propagate(self.t)
-        self._tick_samples = (0, 0, 0, 0, 0)   # the last tick's samples (SAMPLE_DEVICES)
+        #: the last tick's samples by device (core.recording.base.SAMPLE_DEVICES' order)
+        self._tick_samples = (0, 0, 0, 0, 0)
         #: the link whose optional ``report`` (the wall state for a ground station) was
         #: looked up, and that method or None (looked up again when the link is another)
         self._report_link: Any = None
@@ -227,7 +227,7 @@ class Engine(ModeLadder, ControlLaws, Perception, LostWall, Evasion, Ident, Watc
             stats.period.append(t - self._last_tick_t)
         self._last_tick_t = t
         self.t = t
-        # the samples by device, counted in locals (the order of SAMPLE_DEVICES)
+        # the samples by device, counted in locals (the order of core.recording.base.SAMPLE_DEVICES)
         n_dvl = n_gyro = n_att = n_depth = n_sonar = 0
         frames: list[SonarFrame | SonarDetection] = []
         beams: list[SonarBeam] = []
@@ -337,12 +337,6 @@ class Engine(ModeLadder, ControlLaws, Perception, LostWall, Evasion, Ident, Watc
         if self._report_to is not None:   # the wall state for a ground station
             self._report(self._report_to, t)
         return tau
-
-    @property
-    def _samples_tick(self) -> dict[str, int]:
-        """The last tick's samples by device (``SAMPLE_DEVICES``): the tick record's
-        ``samples``."""
-        return dict(zip(SAMPLE_DEVICES, self._tick_samples))
 
     def note_overrun(self) -> None:
         """Called by a real-time driver that missed a deadline."""
