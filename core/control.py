@@ -736,6 +736,29 @@ _TICK_SIGNATURE = ("(" + ", ".join(["float64"] * 13) + ", float64[::1], float64[
 NO_SEGMENT = np.zeros((5, 12))
 
 
+@njit(cache=True)
+def thrust_sent(tau, thrust_on: bool) -> bool:
+    """The rule of what a tick sends: its thrust ``tau`` (X, Y, Z, N) when its thrust is on
+    (armed, a mode that flies) and all four are finite; else zero thrust (the engine alarms a
+    non-finite one).
+
+    Parameters
+    ----------
+    tau : sequence of 4 floats
+        The tick's saturated thrust, N and N m.
+    thrust_on : bool
+        The tick's thrust is sent (``core.engine.Engine.tick``'s judgement before its law).
+
+    Notes
+    -----
+    The one rule for both: :func:`control_tick` calls it compiled (the thrust the tuning
+    journal takes), the engine's tick as Python on the thrust's floats (``py_func``: a
+    compiled call from Python costs more than the four ``isfinite``).
+    """
+    return thrust_on and (math.isfinite(tau[0]) and math.isfinite(tau[1])
+                          and math.isfinite(tau[2]) and math.isfinite(tau[3]))
+
+
 @njit(_TICK_SIGNATURE, cache=True)
 def control_tick(x: float, psi: float, z: float, phi: float, theta: float, u: float, v: float,
                  w: float, r: float, x_d: float, z_d: float, psi_d: float, ydot_d: float,
@@ -782,8 +805,8 @@ def control_tick(x: float, psi: float, z: float, phi: float, theta: float, u: fl
         The tick's time for the journal, s; NaN: the journal is not taken here.
     thrust_on : bool
         The engine sends this tick's thrust (armed, a mode that flies): the journal takes
-        ``tau`` when it is also finite, else zero thrust (what the engine's tick then sends:
-        its own check of the same values, :meth:`core.engine.Engine.tick`).
+        ``tau`` when it is also finite, else zero thrust (:func:`thrust_sent`, the rule the
+        engine's tick sends by, :meth:`core.engine.Engine.tick`).
 
     Returns
     -------
@@ -830,10 +853,7 @@ def control_tick(x: float, psi: float, z: float, phi: float, theta: float, u: fl
     if dt > 0.0:
         integral_action(I, fi, sat, (e_x, e_ydot, e_z), dt, k_i, tau_max, (True, True, True))
     if not math.isnan(seg_t):   # the tick into the journal's segment, as the engine sends it
-        sent = tau
-        if not (thrust_on and math.isfinite(tau[0]) and math.isfinite(tau[1])
-                and math.isfinite(tau[2]) and math.isfinite(tau[3])):
-            sent = np.zeros(4)
+        sent = tau if thrust_sent(tau, thrust_on) else np.zeros(4)
         segment_update(seg, seg_t, x - x_d, math.degrees(e_psi), e_z, e_ydot, sent, flags != 0)
     return flags, x - x_d, e_psi, e_z, e_ydot, nu_d, nu_d_dot
 

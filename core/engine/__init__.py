@@ -38,7 +38,7 @@ from typing import Any, Callable
 import numpy as np
 
 from core.actuator_monitor import SurgeResponseMonitor
-from core.control import NominalModel, WallFollower
+from core.control import NominalModel, WallFollower, thrust_sent
 from core.detect import WallDetector, WallFix, WallLine
 from core.fusion import ConsistencyMonitor, Estimate, WallEstimator
 from core.link import Link
@@ -78,7 +78,8 @@ __all__ = ["Engine", "CORNER", "DISARMED", "FAILSAFE", "IDENT", "IDENT_FROM", "L
 
 
 _perf_counter = time.perf_counter
-_isfinite = math.isfinite
+#: the rule of what a tick sends, its Python (core.control.thrust_sent's own function)
+_thrust_sent = thrust_sent.py_func
 #: the zero thrust command's floats (the tick record's ``tau`` when zero thrust is sent)
 _ZERO4 = (0.0, 0.0, 0.0, 0.0)
 _NAN = math.nan
@@ -288,14 +289,13 @@ class Engine(ModeLadder, ControlLaws, Perception, LostWall, Evasion, Ident, Watc
             taken = self._journal_t != self._journal_t   # (NaN: the law took the tick)
         finally:   # (only within the tick's law, also when it raises)
             self._journal_t = _NAN
-        if not thrust_on:
-            tau, tau_f = np.zeros(4), _ZERO4  # disarmed (or a zero-thrust failsafe): zero thrust
-        else:
-            tau_f = tau.tolist()   # (the floats the tick record takes too)
-            if not (_isfinite(tau_f[0]) and _isfinite(tau_f[1]) and _isfinite(tau_f[2])
-                    and _isfinite(tau_f[3])):
+        # (the floats the tick record takes too)
+        tau_f = tau.tolist() if thrust_on else _ZERO4
+        if not _thrust_sent(tau_f, thrust_on):   # (core.control.thrust_sent, as Python)
+            if thrust_on:
                 self._alert("alarm", f"non-finite thrust {tau_f} replaced by zero")
-                tau, tau_f = np.zeros(4), _ZERO4
+            # disarmed, a zero-thrust failsafe or a non-finite thrust: zero thrust
+            tau, tau_f = np.zeros(4), _ZERO4
         self.tau = tau
         try:
             link.send_tau(tau)
