@@ -45,6 +45,7 @@ from core.blas import gemv
 from core.fossen import (SONAR_LEVER_ARM, J1_nb, J1_rows_nb, coriolis_matrix, damping_matrix,
                          restoring_forces, rigid_body_mass, wrap, wrap_nb)
 from core.fusion import along_wall_rate
+from core.actuator_monitor import surge_step_sonar
 from core.tuning import segment_update
 from core.validate import ParameterError, bounded as _bounded, number as _number
 
@@ -858,6 +859,51 @@ def control_tick(x: float, psi: float, z: float, phi: float, theta: float, u: fl
     return flags, x - x_d, e_psi, e_z, e_ydot, nu_d, nu_d_dot
 
 
+#: :func:`looked_control_tick`'s signature: the surge monitor's step's (its window, state and
+#: constants, then 10 floats), then :func:`control_tick`'s
+_LOOKED_SIGNATURE = ("(float64[:, ::1], float64[::1], float64[:, ::1], "
+                     + ", ".join(["float64"] * 10) + ", " + _TICK_SIGNATURE[1:])
+
+
+@njit(_LOOKED_SIGNATURE, cache=True)
+def looked_control_tick(ring: np.ndarray, st: np.ndarray, k: np.ndarray, t_look: float,
+                        X: float, u_l: float, v_l: float, w_l: float, r_l: float,
+                        phi_l: float, theta_l: float, psi_l: float, lever_x_l: float,
+                        x: float, psi: float, z: float, phi: float, theta: float, u: float,
+                        v: float, w: float, r: float, x_d: float, z_d: float, psi_d: float,
+                        ydot_d: float, work: np.ndarray, law: np.ndarray, dt: float,
+                        tau: np.ndarray, seg: np.ndarray, seg_t: float, thrust_on: bool):
+    """A calm tick's look and law in one compiled call (the engine's steady tick): the surge
+    monitor's step (:func:`core.actuator_monitor.surge_step_sonar`, the ladder's tick look,
+    ``core.engine.evasion``), then, when it has nothing to say, :func:`control_tick`.
+
+    Parameters
+    ----------
+    ring, st, k, t_look, X, u_l, v_l, w_l, r_l, phi_l, theta_l, psi_l, lever_x_l
+        :func:`core.actuator_monitor.surge_step_sonar`'s arguments.
+    x, ..., thrust_on
+        :func:`control_tick`'s.
+
+    Returns
+    -------
+    code : int
+        The monitor's step's code: 0, nothing to say, and the law ran; any other (news, or
+        the tick left to the monitor's own update), the law did not run (nothing of it
+        written): the ladder judges the news first.
+    flags, e_x, e_psi, e_z, e_ydot, nu_d, nu_d_dot
+        :func:`control_tick`'s (zero and NaN when the law did not run).
+    """
+    code = surge_step_sonar(ring, st, k, t_look, X, u_l, v_l, w_l, r_l, phi_l, theta_l, psi_l,
+                            lever_x_l)
+    if code != 0:
+        nan4 = (math.nan, math.nan, math.nan, math.nan)
+        return code, 0, math.nan, math.nan, math.nan, math.nan, nan4, nan4
+    flags, e_x, e_psi, e_z, e_ydot, nu_d, nu_d_dot = control_tick(
+        x, psi, z, phi, theta, u, v, w, r, x_d, z_d, psi_d, ydot_d, work, law, dt, tau, seg,
+        seg_t, thrust_on)
+    return 0, flags, e_x, e_psi, e_z, e_ydot, nu_d, nu_d_dot
+
+
 # --------------------------------------------------------------------------------------------
 # a surge thruster that does not respond (core.actuator_monitor): evade with sway and yaw
 
@@ -1127,7 +1173,8 @@ class WallFollower:
              v: float, w: float, r: float, dt: float = 0.0, x_d: float | None = None,
              z_d: float | None = None, ydot_d: float | None = None,
              segment: np.ndarray | None = None, t: float = math.nan,
-             thrust_on: bool = False, keep: bool = False) -> tuple:
+             thrust_on: bool = False, keep: bool = False, look: tuple | None = None
+             ) -> tuple | int:
         """One tick from the estimated state, as a tuple in the order of
         :class:`ControlOutput`'s fields (what :meth:`step` returns, without building it: the
         engine's tick reads this). ``x_d``, ``z_d``, ``ydot_d``: the setpoint's replaced for
@@ -1137,7 +1184,10 @@ class WallFollower:
         that takes this tick at time ``t`` (s) in the same compiled call, with the thrust if
         it is sent (:func:`control_tick`); None: no journal. ``keep``: the tick's tau_raw
         and tau_i returned as the follower's own two arrays, which the next tick writes
-        again (the engine's, read within its tick), not as copies. Other parameters as
+        again (the engine's, read within its tick), not as copies. ``look``: the surge
+        monitor's step's arguments (the engine's calm tick: its tick look in the law's
+        compiled call, :func:`looked_control_tick`); when that step has something to say, its
+        code (an int) is returned and nothing else is done. Other parameters as
         :meth:`step`."""
         sp = self._setpoint
         k, g, m, v_max = self._k, self._gains, self._model, self.approach_speed_mps
@@ -1147,11 +1197,22 @@ class WallFollower:
         tau = _empty(4)
         # the errors, eq. 7, its rate, eq. 8 with the integral force, saturation, then the
         # integrators (compiled: control_tick; the saturation flags one of SATURATION_FLAGS)
-        flags, e_x, e_psi, e_z, e_ydot, nu_d, nu_d_dot = control_tick(
-            x, psi, z, phi, theta, u, v, w, r, sp.x_d if x_d is None else x_d,
-            sp.z_d if z_d is None else z_d, sp.psi_d, sp.ydot_d if ydot_d is None else ydot_d,
-            self._work, k[4], dt, tau, NO_SEGMENT if segment is None else segment,
-            math.nan if segment is None else t, thrust_on)
+        if look is None:
+            flags, e_x, e_psi, e_z, e_ydot, nu_d, nu_d_dot = control_tick(
+                x, psi, z, phi, theta, u, v, w, r, sp.x_d if x_d is None else x_d,
+                sp.z_d if z_d is None else z_d, sp.psi_d,
+                sp.ydot_d if ydot_d is None else ydot_d, self._work, k[4], dt, tau,
+                NO_SEGMENT if segment is None else segment, math.nan if segment is None else t,
+                thrust_on)
+        else:
+            code, flags, e_x, e_psi, e_z, e_ydot, nu_d, nu_d_dot = looked_control_tick(
+                *look, x, psi, z, phi, theta, u, v, w, r, sp.x_d if x_d is None else x_d,
+                sp.z_d if z_d is None else z_d, sp.psi_d,
+                sp.ydot_d if ydot_d is None else ydot_d, self._work, k[4], dt, tau,
+                NO_SEGMENT if segment is None else segment, math.nan if segment is None else t,
+                thrust_on)
+            if code:
+                return code
         tau_raw, f_I = (self._tau_raw, self._f_I) if keep else (self._tau_raw.copy(),
                                                                 self._f_I.copy())
         return (tau, tau_raw, SATURATION_FLAGS[flags], nu_d, nu_d_dot, e_x, e_psi, e_z, e_ydot,

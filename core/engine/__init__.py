@@ -149,6 +149,9 @@ class Engine(ModeLadder, ControlLaws, Perception, LostWall, Evasion, Ident, Watc
         #: law to take the tick into the tuning journal (NaN otherwise, or once the law took
         #: it: core.engine.laws._follow) and whether the tick's thrust is sent
         self._journal_t, self._thrust_on = math.nan, False
+        #: within a tick only: the surge monitor's code when a quiet tick's look, left to
+        #: its law (ControlLaws._follow's look), had something to say
+        self._look_code = 0
         #: the along-wall speed the last tick steered to, m/s (None: nothing held; _control)
         self.ydot_d_in_force: float | None = None
         #: SEARCHING's dead-reckoned position hold (core.station), None until station keeping
@@ -275,17 +278,25 @@ class Engine(ModeLadder, ControlLaws, Perception, LostWall, Evasion, Ident, Watc
         self._tick_samples = (n_dvl, n_gyro, n_att, n_depth, n_sonar)
         est = fu.propagate(t)
         self.estimate = est
-        self._update_mode(t, est)
-        ms = self.mode_state
-        mode = ms.mode
+        look = self._update_mode(t, est)
         # whether this tick's thrust is sent: judged once, before the law (which changes
         # neither the mode nor the arm), so that the law's compiled call can take the tick
         # into the tuning journal as it is sent (_follow; it then sets _journal_t NaN)
-        thrust_on = False if (not (ms.operator_armed and link.armed) or mode == DISARMED or (
-            mode == FAILSAFE and ms.failsafe.keep_clear != "hold")) else True
+        thrust_on = self._thrust_is_on()
         self._journal_t, self._thrust_on = t, thrust_on
         try:
-            tau = self._control(est)
+            if look is None:
+                tau = self._control(est)
+            else:   # a quiet tick: its surge look and eqs. 7-8 in one compiled call
+                self.ydot_d_in_force = None   # (as _control)
+                tau = self._follow(est, look=look)
+                if tau is None:   # the monitor had something to say: the ladder first
+                    news = self._surge_news(self._look_code, look)
+                    if news is not None:   # (as ModeLadder._update_mode on a look's news)
+                        self._calm = None
+                        self._walk_tick(t, est, None, {"watch_surge": news})
+                        self._thrust_on = thrust_on = self._thrust_is_on()
+                    tau = self._control(est)
             taken = self._journal_t != self._journal_t   # (NaN: the law took the tick)
         finally:   # (only within the tick's law, also when it raises)
             self._journal_t = _NAN
@@ -317,8 +328,8 @@ class Engine(ModeLadder, ControlLaws, Perception, LostWall, Evasion, Ident, Watc
             self._scan_tick(t, beams)
         self._saturation_alert(t)
         fo = self.follower
-        back = self.tuning.on_tick(t, ms.mode, fo.setpoint, fo.gains, self.errors, tau,
-                                   self.saturated, self.fixes_rejected, taken)
+        back = self.tuning.on_tick(t, self.mode_state.mode, fo.setpoint, fo.gains, self.errors,
+                                   tau, self.saturated, self.fixes_rejected, taken)
         if back is not None:  # a step test's return: a set command, recorded as any other
             self.command(back)
         comp = _perf_counter() - c0
@@ -337,6 +348,14 @@ class Engine(ModeLadder, ControlLaws, Perception, LostWall, Evasion, Ident, Watc
         if self._report_to is not None:   # the wall state for a ground station
             self._report(self._report_to, t)
         return tau
+
+    def _thrust_is_on(self) -> bool:
+        """Whether this tick's thrust is sent: the core armed (its operator and the link),
+        a mode that flies (not DISARMED, nor a FAILSAFE but the lost-wall "hold")."""
+        ms = self.mode_state
+        mode = ms.mode
+        return False if (not (ms.operator_armed and self.link.armed) or mode == DISARMED or (
+            mode == FAILSAFE and ms.failsafe.keep_clear != "hold")) else True
 
     def note_overrun(self) -> None:
         """Called by a real-time driver that missed a deadline."""

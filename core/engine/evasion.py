@@ -29,10 +29,21 @@ class Evasion:
         """Feed the surge monitor the surge thrust sent last tick, the DVL's body velocity
         (NaN when older than ``DVL_FRESH_S``: no balance without it) and the closing speed of
         the sonar point (eq. 2's distance rate, NaN without a heading)."""
+        look = self._surge_look(t, est)
+        if look is None:
+            return self.surge_monitor.update(t, float(self.tau[0]), _NO_NU, math.nan)
+        # the closing speed and the monitor's step in one compiled call (surge_step_sonar)
+        return self._surge_news(surge_step_sonar(*look), look)
+
+    def _surge_look(self, t: float, est: Estimate) -> tuple | None:
+        """The arguments of the monitor's compiled step on a fresh DVL velocity
+        (:func:`core.actuator_monitor.surge_step_sonar`: the monitor's window, state and
+        constants, ``t``, the surge thrust sent last tick, the estimate's ``u, v, w, r,
+        phi, theta`` (each :func:`_finite`'d), ``psi`` and the sonar's lever arm along x);
+        None when the DVL's velocity is older than ``DVL_FRESH_S`` (or none yet)."""
         dvl_t = self._nav_t.get("dvl")
-        mon, X = self.surge_monitor, float(self.tau[0])
         if dvl_t is None or not t - dvl_t <= DVL_FRESH_S:
-            return mon.update(t, X, _NO_NU, math.nan)
+            return None
         u, v, w, r, phi, theta = est.u, est.v, est.w, est.r, est.phi, est.theta
         try:   # each _finite'd: the same six when all are finite numbers (the fusion's are)
             finite = math.isfinite(u + v + w + r + phi + theta)
@@ -41,17 +52,22 @@ class Evasion:
         if not finite:
             u, v, w, r = _finite(u), _finite(v), _finite(w), _finite(r)
             phi, theta = _finite(phi), _finite(theta)
-        lever_x = float(self.follower.lever_arm[0])
-        # the closing speed and the monitor's step in one compiled call (surge_step_sonar)
-        code = surge_step_sonar(mon._buf, mon._st, mon._k, t, X, u, v, w, r, phi, theta,
-                                est.psi, lever_x)
+        mon = self.surge_monitor
+        return (mon._buf, mon._st, mon._k, t, float(self.tau[0]), u, v, w, r, phi, theta,
+                est.psi, float(self.follower.lever_arm[0]))
+
+    def _surge_news(self, code: int, look: tuple) -> str | None:
+        """The monitor's verdict from its compiled step's ``code`` on ``look``
+        (:meth:`_surge_look`): the event, or None; when the step left the tick to the
+        monitor (the ring full, a window to restart), its own update."""
         if code >= 0:
             return EVENTS[code]
         # (nothing done: the ring full; the monitor's own update grows it and steps)
+        _, _, _, t, X, u, v, w, r, phi, theta, psi, lever_x = look
         closing = math.nan
-        if math.isfinite(est.psi):
-            closing = -distance_rate(est.psi, phi, theta, (u, v + lever_x * r, w))
-        return mon.update(t, X, (u, v, w, 0.0, 0.0, r), closing)
+        if math.isfinite(psi):
+            closing = -distance_rate(psi, phi, theta, (u, v + lever_x * r, w))
+        return self.surge_monitor.update(t, X, (u, v, w, 0.0, 0.0, r), closing)
 
     def _evade_control(self, est: Estimate) -> np.ndarray:
         """The evasion's thrust: depth held as in station keeping (eq. 7-8's heave row),

@@ -55,6 +55,9 @@ class ModeLadder:
     calm_ticks = True
     #: what a quiet tick checks (:class:`core.engine.machine.Calm`), None: the next tick walks
     _calm: Calm | None = None
+    #: a quiet tick of SERVOING or CORNER leaves its surge look to the law's compiled call
+    #: (:meth:`_update_mode`); False: the look runs in the ladder (the tests' reference)
+    steady_ticks = True
 
     @property
     def mode(self) -> str:
@@ -181,14 +184,19 @@ class ModeLadder:
         plans[mode] = tuple(plan)
         return walk
 
-    def _update_mode(self, t: float, est: Estimate) -> None:
+    def _update_mode(self, t: float, est: Estimate) -> tuple | None:
         """The tick's ladder: the link health check (also while disarmed: stale alerts), then
         the walked stages' rows of :attr:`mode_table` in order, until one ends it: the
         mode's walk (:meth:`_walk`) until a row is taken, the rest after it in the mode it
         leaves the ladder in (:meth:`_walk_on`). A quiet tick (the last walk took no row
         and its calm holds: :class:`core.engine.machine.Calm`) checks the calm and runs the
         tick looks instead (the surge monitor's); news from one of them, and the tick
-        walks (the look not run again)."""
+        walks (the look not run again).
+
+        Returns the surge look's arguments (``Evasion._surge_look``) when a quiet tick
+        leaves its one look, the surge monitor's on a fresh DVL velocity, to its law, eqs.
+        7-8 on the estimate (``ControlLaws._follow``'s ``look``: the look and the law in one
+        compiled call; :attr:`steady_ticks`); else None (the look run here, or a walk)."""
         link_problem = None
         if t - self._health_t >= HEALTH_CHECK_S:
             self._health_t = t
@@ -211,15 +219,22 @@ class ModeLadder:
             except (TypeError, ValueError):
                 holds = False
             if holds:
-                for name, look in calm.looks:
+                looks = calm.looks
+                if (self.steady_ticks and len(looks) == 1 and looks[0][0] == "watch_surge"
+                        and self.control_laws[self.mode_state.mode] == "_follow"):
+                    look = self._surge_look(t, est)
+                    if look is not None:   # (else the monitor's own update: run here)
+                        return look
+                for name, look in looks:
                     news = look(t, est)
                     if news is not None:
                         self._calm = None
                         self._walk_tick(t, est, link_problem, {name: news})
-                        return
-                return
+                        return None
+                return None
             self._calm = None
         self._walk_tick(t, est, link_problem, None)
+        return None
 
     def _walk_tick(self, t: float, est: Estimate, link_problem: str | None,
                    looked: dict | None) -> None:

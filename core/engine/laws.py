@@ -93,7 +93,7 @@ class ControlLaws:
         return np.zeros(4)
 
     def _follow(self, est: Estimate, x_d: float | None = None, z_d: float | None = None,
-                ydot_d: float | None = None) -> np.ndarray:
+                ydot_d: float | None = None, look: tuple | None = None) -> np.ndarray | None:
         """SERVOING and CORNER's law (called with the estimate alone), and the other wall
         modes': eqs. 7-8 with their integral action (:class:`core.control.WallFollower`) on
         the estimate, the setpoint's x_d, z_d, ydot_d replaced by those given for this tick
@@ -109,16 +109,28 @@ class ControlLaws:
         (``_thrust_on``; zero when it is not finite), while the setpoint and gains in force
         are the ones the journal holds (:attr:`core.tuning.TuningJournal.law_segment`);
         ``_journal_t`` is then NaN (once a tick: the engine's tick reads so that the law
-        took it), and the journal's ``on_tick`` takes the rest of the tick."""
+        took it), and the journal's ``on_tick`` takes the rest of the tick.
+
+        ``look``: a calm tick's surge look left to the law (``ModeLadder._update_mode``: the
+        arguments of the monitor's compiled step, ``Evasion._surge_look``), run first in the
+        law's own compiled call (:func:`core.control.looked_control_tick`); when the
+        monitor has something to say, nothing else is done: its code is left in
+        ``_look_code`` and None returned (the tick then has the ladder judge it first)."""
         f = self.follower
         sp, seg, t = f.setpoint, None, self._journal_t
         if x_d is None and t == t:   # (t NaN: not within a tick, or taken)
             ls = self.tuning.law_segment
             if ls[0] is sp and ls[1] is f.gains:
-                seg, self._journal_t = ls[2], _NAN
-        tau, self.tau_raw, self.saturated, _, _, e_x, e_psi, e_z, e_ydot, self.tau_i = f.tick(
-            est.x, est.psi, est.z, est.phi, est.theta, est.u, est.v, est.w, est.r,
-            self.config.period_s, x_d, z_d, ydot_d, seg, t, self._thrust_on, True)
+                seg = ls[2]
+        out = f.tick(est.x, est.psi, est.z, est.phi, est.theta, est.u, est.v, est.w, est.r,
+                     self.config.period_s, x_d, z_d, ydot_d, seg, t, self._thrust_on, True,
+                     look)
+        if type(out) is int:   # the look's news: no law ran
+            self._look_code = out
+            return None
+        if seg is not None:
+            self._journal_t = _NAN   # (the law took the tick into the journal)
+        tau, self.tau_raw, self.saturated, _, _, e_x, e_psi, e_z, e_ydot, self.tau_i = out
         self.ydot_d_in_force = sp.ydot_d if ydot_d is None else float(ydot_d)
         self.errors = {"e_x": e_x if x_d is None else float(est.x - sp.x_d),   # (x - x_d)
                        "e_psi_deg": math.degrees(e_psi), "e_z": e_z, "e_ydot": e_ydot}
