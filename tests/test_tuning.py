@@ -427,12 +427,12 @@ def test_the_law_taking_its_tick_into_the_journal_gives_the_figures_of_the_journ
     from core.engine import Engine
 
     class JournalAlone(Engine):
-        def _follow(self, est, x_d=None, z_d=None, ydot_d=None, look=None):
+        def _follow(self, est, x_d=None, z_d=None, ydot_d=None):
             # the law is not handed the journal (the tick's time hidden from it, then put
             # back: the tick sees that the law did not take it): on_tick takes it
             t, self._journal_t = self._journal_t, math.nan
             try:
-                return super()._follow(est, x_d, z_d, ydot_d, look)
+                return super()._follow(est, x_d, z_d, ydot_d)
             finally:
                 self._journal_t = t
 

@@ -38,7 +38,7 @@ from typing import Any, Callable
 import numpy as np
 
 from core.actuator_monitor import SurgeResponseMonitor
-from core.control import NominalModel, WallFollower, thrust_sent
+from core.control import SATURATION_FLAGS, NominalModel, WallFollower, thrust_sent
 from core.detect import WallDetector, WallFix, WallLine
 from core.fusion import ConsistencyMonitor, Estimate, WallEstimator
 from core.link import Link
@@ -78,6 +78,8 @@ __all__ = ["Engine", "CORNER", "DISARMED", "FAILSAFE", "IDENT", "IDENT_FROM", "L
 
 
 _perf_counter = time.perf_counter
+#: the saturation flags of a tick of eqs. 7-8 that clipped no axis (the shared array)
+_UNSATURATED = SATURATION_FLAGS[0]
 #: the rule of what a tick sends, its Python (core.control.thrust_sent's own function)
 _thrust_sent = thrust_sent.py_func
 #: the zero thrust command's floats (the tick record's ``tau`` when zero thrust is sent)
@@ -149,9 +151,9 @@ class Engine(ModeLadder, ControlLaws, Perception, LostWall, Evasion, Ident, Watc
         #: law to take the tick into the tuning journal (NaN otherwise, or once the law took
         #: it: core.engine.laws._follow) and whether the tick's thrust is sent
         self._journal_t, self._thrust_on = math.nan, False
-        #: within a tick only: the surge monitor's code when a quiet tick's look, left to
-        #: its law (ControlLaws._follow's look), had something to say
-        self._look_code = 0
+        #: within a tick only: a quiet tick's surge look left to its law (the arguments of
+        #: the monitor's compiled step: ModeLadder._update_mode, ControlLaws._follow), None
+        self._look: tuple | None = None
         #: the along-wall speed the last tick steered to, m/s (None: nothing held; _control)
         self.ydot_d_in_force: float | None = None
         #: SEARCHING's dead-reckoned position hold (core.station), None until station keeping
@@ -278,28 +280,20 @@ class Engine(ModeLadder, ControlLaws, Perception, LostWall, Evasion, Ident, Watc
         self._tick_samples = (n_dvl, n_gyro, n_att, n_depth, n_sonar)
         est = fu.propagate(t)
         self.estimate = est
+        # a quiet tick of eqs. 7-8 on the estimate leaves its surge look to its law's
+        # compiled call (ModeLadder._update_mode; ControlLaws._follow runs it, _look)
         look = self._update_mode(t, est)
         # whether this tick's thrust is sent: judged once, before the law (which changes
         # neither the mode nor the arm), so that the law's compiled call can take the tick
-        # into the tuning journal as it is sent (_follow; it then sets _journal_t NaN)
-        thrust_on = self._thrust_is_on()
-        self._journal_t, self._thrust_on = t, thrust_on
+        # into the tuning journal as it is sent (_follow; it then sets _journal_t NaN); judged
+        # again by the law when a look it ran had news the ladder walked on (_thrust_on)
+        self._journal_t, self._thrust_on, self._look = t, self._thrust_is_on(), look
         try:
-            if look is None:
-                tau = self._control(est)
-            else:   # a quiet tick: its surge look and eqs. 7-8 in one compiled call
-                self.ydot_d_in_force = None   # (as _control)
-                tau = self._follow(est, look=look)
-                if tau is None:   # the monitor had something to say: the ladder first
-                    news = self._surge_news(self._look_code, look)
-                    if news is not None:   # (as ModeLadder._update_mode on a look's news)
-                        self._calm = None
-                        self._walk_tick(t, est, None, {"watch_surge": news})
-                        self._thrust_on = thrust_on = self._thrust_is_on()
-                    tau = self._control(est)
+            tau = self._control(est)
             taken = self._journal_t != self._journal_t   # (NaN: the law took the tick)
         finally:   # (only within the tick's law, also when it raises)
-            self._journal_t = _NAN
+            self._journal_t, self._look = _NAN, None
+        thrust_on = self._thrust_on
         # (the floats the tick record takes too)
         tau_f = tau.tolist() if thrust_on else _ZERO4
         if not _thrust_sent(tau_f, thrust_on):   # (core.control.thrust_sent, as Python)
@@ -326,7 +320,8 @@ class Engine(ModeLadder, ControlLaws, Perception, LostWall, Evasion, Ident, Watc
             # a scanning sonar: its beams, sweeps and next sector; not once the sonar is known
             # to be an imaging one (frames fixed, no beam ever: Scanning._scan_tick)
             self._scan_tick(t, beams)
-        self._saturation_alert(t)
+        if self.saturated is not _UNSATURATED or self._sat_since is not None:
+            self._saturation_alert(t)   # (else nothing for it to do: no axis clipped, none was)
         fo = self.follower
         back = self.tuning.on_tick(t, self.mode_state.mode, fo.setpoint, fo.gains, self.errors,
                                    tau, self.saturated, self.fixes_rejected, taken)

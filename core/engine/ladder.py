@@ -56,7 +56,8 @@ class ModeLadder:
     #: what a quiet tick checks (:class:`core.engine.machine.Calm`), None: the next tick walks
     _calm: Calm | None = None
     #: a quiet tick of SERVOING or CORNER leaves its surge look to the law's compiled call
-    #: (:meth:`_update_mode`); False: the look runs in the ladder (the tests' reference)
+    #: (:meth:`_update_mode`); False: the look runs in the ladder (the tests' reference; a
+    #: subclass whose law of those modes is not ``ControlLaws._follow`` sets it False)
     steady_ticks = True
 
     @property
@@ -195,8 +196,9 @@ class ModeLadder:
 
         Returns the surge look's arguments (``Evasion._surge_look``) when a quiet tick
         leaves its one look, the surge monitor's on a fresh DVL velocity, to its law, eqs.
-        7-8 on the estimate (``ControlLaws._follow``'s ``look``: the look and the law in one
-        compiled call; :attr:`steady_ticks`); else None (the look run here, or a walk)."""
+        7-8 on the estimate (the engine's tick hands them to ``ControlLaws._follow``, which
+        runs the look and the law in one compiled call, and walks on the look's news before
+        any law; :attr:`steady_ticks`); else None (the look run here, or a walk)."""
         link_problem = None
         if t - self._health_t >= HEALTH_CHECK_S:
             self._health_t = t

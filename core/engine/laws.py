@@ -93,7 +93,7 @@ class ControlLaws:
         return np.zeros(4)
 
     def _follow(self, est: Estimate, x_d: float | None = None, z_d: float | None = None,
-                ydot_d: float | None = None, look: tuple | None = None) -> np.ndarray | None:
+                ydot_d: float | None = None) -> np.ndarray:
         """SERVOING and CORNER's law (called with the estimate alone), and the other wall
         modes': eqs. 7-8 with their integral action (:class:`core.control.WallFollower`) on
         the estimate, the setpoint's x_d, z_d, ydot_d replaced by those given for this tick
@@ -111,13 +111,17 @@ class ControlLaws:
         ``_journal_t`` is then NaN (once a tick: the engine's tick reads so that the law
         took it), and the journal's ``on_tick`` takes the rest of the tick.
 
-        ``look``: a calm tick's surge look left to the law (``ModeLadder._update_mode``: the
-        arguments of the monitor's compiled step, ``Evasion._surge_look``), run first in the
-        law's own compiled call (:func:`core.control.looked_control_tick`); when the
-        monitor has something to say, nothing else is done: its code is left in
-        ``_look_code`` and None returned (the tick then has the ladder judge it first)."""
+        A quiet tick's surge look left to the law (``_look``: ``ModeLadder._update_mode``
+        leaves it so in SERVOING and CORNER; the arguments of the monitor's compiled step,
+        ``Evasion._surge_look``) runs first, in the law's own compiled call
+        (:func:`core.control.looked_control_tick`). When the monitor has something to say,
+        no law runs there: its news (``Evasion._surge_news``) is walked on as the ladder
+        walks on a look's news, the tick's thrust judged again (``_thrust_on``), and the
+        thrust is the law of the mode the ladder left (:meth:`_control`)."""
         f = self.follower
-        sp, seg, t = f.setpoint, None, self._journal_t
+        sp, seg, t, look = f.setpoint, None, self._journal_t, self._look
+        if look is not None:
+            self._look = None   # (once: this call runs it)
         if x_d is None and t == t:   # (t NaN: not within a tick, or taken)
             ls = self.tuning.law_segment
             if ls[0] is sp and ls[1] is f.gains:
@@ -125,9 +129,13 @@ class ControlLaws:
         out = f.tick(est.x, est.psi, est.z, est.phi, est.theta, est.u, est.v, est.w, est.r,
                      self.config.period_s, x_d, z_d, ydot_d, seg, t, self._thrust_on, True,
                      look)
-        if type(out) is int:   # the look's news: no law ran
-            self._look_code = out
-            return None
+        if type(out) is int:   # the look's news, judged before any law
+            news = self._surge_news(out, look)
+            if news is not None:   # (as ModeLadder._update_mode on a tick look's news)
+                self._calm = None
+                self._walk_tick(self.t, est, None, {"watch_surge": news})
+                self._thrust_on = self._thrust_is_on()
+            return self._control(est)
         if seg is not None:
             self._journal_t = _NAN   # (the law took the tick into the journal)
         tau, self.tau_raw, self.saturated, _, _, e_x, e_psi, e_z, e_ydot, self.tau_i = out

@@ -99,8 +99,7 @@ NOT_STATE: dict[str, dict[str, tuple[str, str]]] = {
         "_journal_t": (EPHEMERAL, "within a tick only: its time for the law to take it into "
                                   "the tuning journal (NaN between ticks, and once the law "
                                   "took it)"),
-        "_look_code": (EPHEMERAL, "within a tick only: the surge monitor's code when the "
-                                  "look its law ran had something to say"),
+        "_look": (EPHEMERAL, "within a tick only: a quiet tick's surge look left to its law"),
         "_thrust_on": (EPHEMERAL, "within a tick only: whether its thrust is sent, judged "
                                   "before its law"),
     },
