@@ -42,9 +42,7 @@ applied at its capture time.
 from __future__ import annotations
 
 import math
-from bisect import bisect_left
 from collections import deque
-from operator import itemgetter
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -52,7 +50,7 @@ import numpy as np
 from numba import njit
 
 from core.detect.config import DetectorConfig
-from core.fossen import SONAR_LEVER_ARM, J1_rows_nb, wrap, wrap_nb
+from core.fossen import SONAR_LEVER_ARM, J1_rows_nb, wrap_nb
 from core.messages import AttitudeSample, DepthSample, DvlSample, GyroSample
 from core.validate import positive
 
@@ -232,8 +230,18 @@ def dead_reckoning_tick(x: float, psi: float, xdot: float, r0: float, dt: float,
     return x, psi, xdot, along_wall_rate(psi, phi, theta, v_co), wrap_nb(psi)
 
 
+#: the variance's exponent (:func:`dead_reckoning_variance`), read by the compiled propagate
+#: from the estimator's array at run time: a power whose exponent numba cannot see is libm's
+#: ``pow``, the one CPython's ``**`` calls (a constant 2 it compiles to ``x * x``, which
+#: differs in the last bit in ~1 case in 1000: 776 of 900 000 random squares; none with the
+#: exponent given so)
+VARIANCE_POWER = 2.0
+
+
+@njit("UniTuple(float64, 2)(UniTuple(float64, 2), float64, float64, float64, float64)",
+      cache=True)
 def dead_reckoning_variance(fix_var: tuple[float, float], sigma_v: float, sigma_r: float,
-                            a: float) -> tuple[float, float]:
+                            a: float, power: float = VARIANCE_POWER) -> tuple[float, float]:
     """The covariance step between fixes (module docstring): the fix's noise figure grown as
     a velocity and a yaw-rate error held over the dead-reckoning time ``a``,
     ``P_x(a) = R_x + (sigma_v a)^2``, ``P_psi(a) = R_psi + (sigma_r a)^2``.
@@ -246,19 +254,325 @@ def dead_reckoning_variance(fix_var: tuple[float, float], sigma_v: float, sigma_
         The velocity (m/s) and yaw-rate (rad/s) errors.
     a : float
         Time since the fix's capture, s (>= 0; inf: no fix).
+    power : float
+        2 (:data:`VARIANCE_POWER`), given at run time: the square as libm's ``pow``, as
+        Python's ``** 2`` gives it.
 
     Returns
     -------
     (P_x, P_psi) : floats, m^2 and rad^2; (inf, inf) when ``a`` is not finite.
+
+    Notes
+    -----
+    Compiled (numba, cached): :func:`propagate_state` calls it, and
+    :meth:`WallEstimator.variance_at` from Python.
     """
     if not math.isfinite(a):
         return math.inf, math.inf
-    return fix_var[0] + (sigma_v * a) ** 2, fix_var[1] + (sigma_r * a) ** 2
+    return fix_var[0] + (sigma_v * a) ** power, fix_var[1] + (sigma_r * a) ** power
 
 
-# The tick history holds plain tuples in the layout of these named tuples (making a named
-# tuple costs ~0.3 us, a tuple ~0.01): ``(t, (v1, r, phi, theta), x, psi, xdot)``. A
-# recording's start state made before holds the named tuples themselves, the same tuples.
+#: the estimate's status as a code (its text built when asked, :func:`status_text`): what
+#: makes the dead reckoning not live (:func:`dead_reckoning_inputs`), else the estimate invalid
+STATUS_OK, NO_DVL, DVL_STALE, DVL_LOST, NO_GYRO, GYRO_STALE, NO_FIX, FIX_OLD, NO_DEPTH = range(9)
+_STATUS_TEXTS = {NO_DVL: "no DVL velocity yet", NO_GYRO: "no gyro yet",
+                 NO_FIX: "no sonar fix yet", NO_DEPTH: "no depth yet"}
+
+
+def status_text(code: int, num: float) -> str:
+    """The estimate's ``status`` from its code (:data:`STATUS_OK` ...) and the age it names
+    (s: the DVL's, the gyro's, the fix's)."""
+    if code == STATUS_OK:
+        return "ok"
+    if code == DVL_STALE:
+        return f"DVL stale {num:.1f} s"
+    if code == DVL_LOST:
+        return f"DVL bottom lock lost {num:.1f} s"
+    if code == GYRO_STALE:
+        return f"gyro stale {num:.1f} s"
+    if code == FIX_OLD:
+        return f"last fix {num:.1f} s old"
+    return _STATUS_TEXTS[code]
+
+
+# The estimator's state, one float64 array (:attr:`WallEstimator._st`): the estimate of the last
+# tick first (its fields in Estimate's order but for ``valid`` and ``status``, which are the
+# code), then the latest samples (a flag 1.0 where there is one), the estimator's figures, the
+# last applied fix and where the history is in its ring (:attr:`WallEstimator._ring`).
+(_T, _X, _PSI, _Z, _YDOT, _U, _V, _W, _R, _PHI, _THETA, _AGE, _VAR_X, _VAR_PSI, _CODE, _NUM,
+ _DR) = range(17)
+_N_EST = 17
+(_HAS_DVL, _DVL_T, _DU, _DV, _DW, _DVL_LOST, _DVL_LOST_T, _HAS_GYRO, _GYRO_T, _GR, _HAS_ATT,
+ _APHI, _ATHETA, _HAS_DEPTH, _DZ) = range(17, 32)
+(_DVL_HOLD, _GYRO_TIMEOUT, _MAX_FIX_AGE, _HISTORY, _SIGMA_V, _SIGMA_R, _LX, _LY,
+ _POWER) = range(32, 41)
+_FIX_T, _FIX_VX, _FIX_VPSI, _HEAD, _N = range(41, 46)
+_N_STATE = 46
+#: the history's ring, a row a tick: its time, inputs (v1, r, phi, theta) and state (x, psi
+#: unwrapped, xdot), oldest at ``_HEAD``, ``_N`` rows
+_RT, _RV1X, _RV1Y, _RV1Z, _RR, _RPHI, _RTHETA, _RXX, _RPSI, _RXDOT = range(10)
+_RING_COLUMNS = 10
+_RING_ROWS = 256
+#: propagate_state's codes for what it leaves to Python: the ring full, a time before the last
+#: tick's
+_FULL, _BACKWARDS = 1, 2
+
+
+@njit(cache=True)
+def dead_reckoning_inputs(t: float, st: np.ndarray) -> tuple:
+    """The dead reckoning's inputs at ``t`` from the latest samples in ``st``
+    (:attr:`WallEstimator._st`): the DVL's velocity of CO held through a loss up to
+    ``dvl_hold_s`` (0 after it), the gyro's yaw rate while it is no older than
+    ``gyro_timeout_s`` (0 after), roll and pitch (0 before the first attitude sample), and the
+    sonar point's body velocity ``v1 = v_CO + (0, 0, r) x r_s``.
+
+    Returns
+    -------
+    (v1x, v1y, v1z, r, phi, theta, u, v, w, code, num)
+        m/s, rad/s, rad, m/s; :data:`STATUS_OK` or what makes the dead reckoning not live
+        (:data:`NO_DVL` ... :data:`GYRO_STALE`) and the age it names, s.
+    """
+    code, num = STATUS_OK, 0.0
+    if st[_HAS_DVL] == 0.0:
+        u, v, w, code = 0.0, 0.0, 0.0, NO_DVL
+    else:
+        held_for = t - st[_DVL_T]
+        if held_for > st[_DVL_HOLD]:
+            u, v, w = 0.0, 0.0, 0.0
+            if st[_DVL_LOST] != 0.0:
+                code, num = DVL_LOST, t - st[_DVL_LOST_T]
+            else:
+                code, num = DVL_STALE, held_for
+        else:
+            u, v, w = st[_DU], st[_DV], st[_DW]
+    if st[_HAS_GYRO] != 0.0 and t - st[_GYRO_T] <= st[_GYRO_TIMEOUT]:
+        r = st[_GR]
+    else:
+        r = 0.0
+        if code == STATUS_OK:
+            if st[_HAS_GYRO] != 0.0:
+                code, num = GYRO_STALE, t - st[_GYRO_T]
+            else:
+                code = NO_GYRO
+    if st[_HAS_ATT] != 0.0:
+        phi, theta = st[_APHI], st[_ATHETA]
+    else:
+        phi, theta = 0.0, 0.0
+    return (u - st[_LY] * r, v + st[_LX] * r, w, r, phi, theta, u, v, w, code, num)
+
+
+@njit(cache=True)
+def _room(st: np.ndarray, ring: np.ndarray) -> bool:
+    """Room for one more row at the ring's end: the rows moved to its start when they do not
+    begin there (False: the ring is full, to be grown)."""
+    h, n = int(st[_HEAD]), int(st[_N])
+    if h + n < ring.shape[0]:
+        return True
+    if h == 0:
+        return False
+    for i in range(n):
+        for c in range(_RING_COLUMNS):
+            ring[i, c] = ring[h + i, c]
+    st[_HEAD] = 0.0
+    return True
+
+
+@njit(cache=True)
+def _append(st: np.ndarray, ring: np.ndarray, t: float, v1x: float, v1y: float, v1z: float,
+            r: float, phi: float, theta: float, x: float, psi: float, xdot: float) -> None:
+    """A tick at the history's end (:func:`_room` made room for it)."""
+    k = int(st[_HEAD]) + int(st[_N])
+    ring[k, _RT], ring[k, _RV1X], ring[k, _RV1Y], ring[k, _RV1Z] = t, v1x, v1y, v1z
+    ring[k, _RR], ring[k, _RPHI], ring[k, _RTHETA] = r, phi, theta
+    ring[k, _RXX], ring[k, _RPSI], ring[k, _RXDOT] = x, psi, xdot
+    st[_N] += 1.0
+
+
+@njit("int64(float64, float64[::1], float64[:, ::1])", cache=True)
+def propagate_state(t: float, st: np.ndarray, ring: np.ndarray) -> int:
+    """:meth:`WallEstimator.propagate` in one compiled call, in place: the inputs
+    (:func:`dead_reckoning_inputs`), the tick from the history's last
+    (:func:`dead_reckoning_tick`; the same instant again keeps that tick's state with the new
+    inputs' distance rate), the tick at the history's end and the ticks older than
+    ``history_s`` dropped (two kept), and the estimate in ``st``: its validity as a code,
+    along-wall speed, wrapped yaw, fix age and variance (:func:`dead_reckoning_variance`).
+
+    Parameters
+    ----------
+    t : float
+        The tick's time, s.
+    st, ring : ndarray
+        :attr:`WallEstimator._st` and ``_ring``, updated in place.
+
+    Returns
+    -------
+    int
+        0; or, nothing changed, ``_FULL`` (the ring to be grown) or ``_BACKWARDS`` (``t``
+        before the last tick's: :meth:`WallEstimator._restamp_fix`).
+    """
+    h, n = int(st[_HEAD]), int(st[_N])
+    prev, x0, psi0, xdot0, r0, t0 = 0, 0.0, 0.0, 0.0, 0.0, 0.0
+    if n > 0:
+        last = h + n - 1
+        t0 = ring[last, _RT]
+        if t < t0:
+            return _BACKWARDS
+        r0, x0 = ring[last, _RR], ring[last, _RXX]
+        psi0, xdot0 = ring[last, _RPSI], ring[last, _RXDOT]
+        if t == t0:   # same instant again (or a fix was just applied at t): the state kept,
+            prev = 1  # the inputs refreshed
+        elif math.isfinite(x0):
+            prev = 2
+    if prev != 1 and not _room(st, ring):
+        return _FULL
+    v1x, v1y, v1z, r, phi, theta, u, v, w, why, num = dead_reckoning_inputs(t, st)
+    v1 = (v1x, v1y, v1z)
+    ydot, psi_w = math.nan, math.nan
+    if prev == 1:
+        st[_N] -= 1.0
+        x, psi = x0, psi0
+        xdot = distance_rate(psi, phi, theta, v1) if math.isfinite(x) else 0.0
+    elif prev == 2:
+        x, psi, xdot, ydot, psi_w = dead_reckoning_tick(x0, psi0, xdot0, r0, t - t0, r, phi,
+                                                        theta, v1, (u, v, w))
+    else:
+        x, psi, xdot = math.nan, math.nan, 0.0
+    _append(st, ring, t, v1x, v1y, v1z, r, phi, theta, x, psi, xdot)
+    cut = t - st[_HISTORY]
+    h, n = int(st[_HEAD]), int(st[_N])
+    while n > 2 and ring[h + 1, _RT] < cut:
+        h += 1
+        n -= 1
+    st[_HEAD], st[_N] = h, n
+    # the estimate
+    age = t - st[_FIX_T]
+    z = st[_DZ] if st[_HAS_DEPTH] != 0.0 else math.nan
+    has_x = math.isfinite(x)
+    code = why
+    if code == STATUS_OK:
+        if not has_x:
+            code = NO_FIX
+        elif age > st[_MAX_FIX_AGE]:
+            code, num = FIX_OLD, age
+        elif not math.isfinite(z):
+            code = NO_DEPTH
+    if prev != 2:   # (the dead reckoning's tick above gave both)
+        if math.isfinite(psi):
+            ydot = along_wall_rate(psi, phi, theta, (u, v, w))
+            psi_w = wrap_nb(psi)   # integrated unwrapped
+        else:
+            psi_w = psi
+    if has_x:
+        var_x, var_psi = dead_reckoning_variance((st[_FIX_VX], st[_FIX_VPSI]), st[_SIGMA_V],
+                                                 st[_SIGMA_R], age if age > 0.0 else 0.0,
+                                                 st[_POWER])   # variance_at(t)
+    else:
+        var_x, var_psi = math.inf, math.inf
+    st[_T], st[_X], st[_PSI], st[_Z], st[_YDOT] = t, x, psi_w, z, ydot
+    st[_U], st[_V], st[_W], st[_R], st[_PHI], st[_THETA] = u, v, w, r, phi, theta
+    st[_AGE], st[_VAR_X], st[_VAR_PSI], st[_CODE], st[_NUM] = age, var_x, var_psi, code, num
+    st[_DR] = 1.0 if why == STATUS_OK and has_x else 0.0
+    return 0
+
+
+@njit("int64(float64, float64, float64, float64[::1], float64[:, ::1])", cache=True)
+def restart_at_fix(tc: float, x: float, psi: float, st: np.ndarray, ring: np.ndarray) -> int:
+    """:meth:`WallEstimator.on_fix`'s restart, compiled, in place: the state at the capture
+    time ``tc`` becomes ``(x, psi)`` with the inputs there (the latest samples' when ``tc`` is
+    at or after the last tick, that tick's when it is the same instant, else interpolated
+    between the two ticks around it), and the ticks after ``tc`` are integrated again on top
+    of it with their own inputs (:func:`dead_reckoning_step`).
+
+    Returns
+    -------
+    int
+        0, restarted; 1, ``tc`` older than the history (nothing changed); 2, the ring full
+        (nothing changed: to be grown).
+    """
+    h, n = int(st[_HEAD]), int(st[_N])
+    if n == 0 or tc >= ring[h + n - 1, _RT]:
+        if n > 0 and tc == ring[h + n - 1, _RT]:
+            k = h + n - 1
+            v1x, v1y, v1z = ring[k, _RV1X], ring[k, _RV1Y], ring[k, _RV1Z]
+            phi, theta = ring[k, _RPHI], ring[k, _RTHETA]
+            r = ring[k, _RR]
+            st[_N] -= 1.0
+        else:
+            if not _room(st, ring):
+                return 2
+            v1x, v1y, v1z, r, phi, theta, _, _, _, _, _ = dead_reckoning_inputs(tc, st)
+        _append(st, ring, tc, v1x, v1y, v1z, r, phi, theta, x, psi,
+                distance_rate(psi, phi, theta, (v1x, v1y, v1z)))
+        return 0
+    if tc < ring[h, _RT]:
+        return 1
+    if not _room(st, ring):   # (one row more than before when tc falls between two ticks)
+        return 2
+    h = int(st[_HEAD])
+    k = h
+    while ring[k, _RT] < tc:   # first tick at/after tc (times ascend; the last is after it)
+        k += 1
+    later = ring[k:h + n].copy()   # the ticks from k on, off the end
+    st[_N] = k - h
+    j = 0
+    if later[0, _RT] == tc:
+        row = later[0]
+        v1x, v1y, v1z, r, phi, theta = (row[_RV1X], row[_RV1Y], row[_RV1Z], row[_RR],
+                                        row[_RPHI], row[_RTHETA])
+        j = 1
+    else:
+        a, b = ring[k - 1], later[0]
+        f = (tc - a[_RT]) / (b[_RT] - a[_RT])
+        v1x = a[_RV1X] + f * (b[_RV1X] - a[_RV1X])
+        v1y = a[_RV1Y] + f * (b[_RV1Y] - a[_RV1Y])
+        v1z = a[_RV1Z] + f * (b[_RV1Z] - a[_RV1Z])
+        r = a[_RR] + f * (b[_RR] - a[_RR])
+        phi = a[_RPHI] + f * (b[_RPHI] - a[_RPHI])
+        theta = a[_RTHETA] + f * (b[_RTHETA] - a[_RTHETA])
+    xdot = distance_rate(psi, phi, theta, (v1x, v1y, v1z))
+    _append(st, ring, tc, v1x, v1y, v1z, r, phi, theta, x, psi, xdot)   # (room: rows left)
+    t_prev, r0 = tc, r
+    for i in range(j, later.shape[0]):   # re-integrated on top of the fix, their own inputs
+        row = later[i]
+        t1, r1 = row[_RT], row[_RR]
+        x, psi, xdot = dead_reckoning_step(x, psi, xdot, r0, t1 - t_prev, r1, row[_RPHI],
+                                           row[_RTHETA], (row[_RV1X], row[_RV1Y], row[_RV1Z]))
+        _append(st, ring, t1, row[_RV1X], row[_RV1Y], row[_RV1Z], r1, row[_RPHI],
+                row[_RTHETA], x, psi, xdot)
+        t_prev, r0 = t1, r1
+    return 0
+
+
+@njit("UniTuple(float64, 2)(float64, float64[::1], float64[:, ::1])", cache=True)
+def predicted_state(t: float, st: np.ndarray, ring: np.ndarray) -> tuple:
+    """:meth:`WallEstimator.predicted_at`, compiled: (x, psi) at ``t`` interpolated in the
+    history, extrapolated with the last rates beyond the last tick; (nan, nan) before the
+    first fix."""
+    h, n = int(st[_HEAD]), int(st[_N])
+    if n == 0 or not math.isfinite(ring[h + n - 1, _RXX]):
+        return math.nan, math.nan
+    last = h + n - 1
+    t1, r1, x1, psi1, xdot1 = (ring[last, _RT], ring[last, _RR], ring[last, _RXX],
+                               ring[last, _RPSI], ring[last, _RXDOT])
+    if t >= t1:
+        dt = t - t1
+        return x1 + dt * xdot1, wrap_nb(psi1 + dt * r1)
+    if t <= ring[h, _RT]:
+        return ring[h, _RXX], wrap_nb(ring[h, _RPSI])
+    k = h
+    while ring[k, _RT] < t:   # first tick at/after t (times ascend)
+        k += 1
+    ta, xa, psia = ring[k - 1, _RT], ring[k - 1, _RXX], ring[k - 1, _RPSI]
+    tb, xb, psib = ring[k, _RT], ring[k, _RXX], ring[k, _RPSI]
+    if not (math.isfinite(xa) and math.isfinite(xb)):
+        return (xb, psib) if math.isfinite(xb) else (math.nan, math.nan)
+    f = (t - ta) / (tb - ta)
+    return xa + f * (xb - xa), wrap_nb(psia + f * (psib - psia))
+
+
+# A recording's start state holds the history as tuples ``(t, (v1, r, phi, theta), x, psi,
+# xdot)`` (:attr:`WallEstimator._ticks`, made from the ring and back); one made before
+# session 9's plain tuples holds them as these named tuples, the same layout.
 class _Inputs(NamedTuple):
     v1: tuple[float, float, float]   # sonar-point body velocity, m/s
     r: float                         # yaw rate, rad/s
@@ -274,22 +588,27 @@ class _Tick(NamedTuple):
     xdot: float
 
 
-#: a tick's time (the key the history is searched by)
-_tick_time = itemgetter(0)
-
-
-def _lerp_inputs(a: tuple, b: tuple, f: float) -> tuple:
-    """Inputs ``(v1, r, phi, theta)`` a fraction ``f`` of the way from ``a`` to ``b``."""
-    (av, ar, aphi, ath), (bv, br, bphi, bth) = a, b
-    v1 = tuple(av[i] + f * (bv[i] - av[i]) for i in range(3))
-    return (v1, ar + f * (br - ar), aphi + f * (bphi - aphi), ath + f * (bth - ath))
-
-
 #: an Estimate is made as its frozen dataclass' ``__init__`` would make it, with its fields'
 #: ``__dict__`` set at once instead of 17 ``object.__setattr__`` calls (1.0 against 2.5 us;
 #: tests/test_fusion.py checks it equal to the constructor's)
 _new = object.__new__
 _set = object.__setattr__
+
+
+class _Kept:
+    """An attribute of :class:`WallEstimator`'s state kept (also) in its array: read and set
+    through its getter and setter (a data descriptor, as ``core.actuator_monitor._Slot``)."""
+
+    __slots__ = ("get", "set")
+
+    def __init__(self, get, set) -> None:
+        self.get, self.set = get, set
+
+    def __get__(self, obj, cls=None):
+        return self if obj is None else self.get(obj)
+
+    def __set__(self, obj, value) -> None:
+        self.set(obj, value)
 
 
 class WallEstimator:
@@ -344,19 +663,25 @@ class WallEstimator:
         self.depth_refused = 0
         self.depth_jumps = 0  # depth steps taken after depth_reacquire_s of refusals
         self.last_depth_refusal = ""
+        #: the estimator's state, one array (the layout above :func:`dead_reckoning_inputs`):
+        #: the last tick's estimate, the latest samples' floats, these figures, the last fix,
+        #: the history's place in :attr:`_ring`; updated in place by the compiled propagate
+        self._st = np.zeros(_N_STATE)
+        #: the tick history, a row a tick (``_RT`` ...), ``_N`` rows from ``_HEAD``
+        self._ring = np.zeros((_RING_ROWS, _RING_COLUMNS))
         self._fix_var = (math.inf, math.inf)
         self.lever_arm = (float(la[0]), float(la[1]), float(la[2]))
         self.dvl_hold_s = float(dvl_hold_s)
         self.gyro_timeout_s = float(gyro_timeout_s)
         self.max_fix_age_s = float(max_fix_age_s)
         self.history_s = float(history_s)
-        self._dvl: DvlSample | None = None       # last valid DVL sample
-        self._dvl_lost_t: float | None = None    # time of the first invalid sample after it
-        self._gyro: GyroSample | None = None
-        self._att: AttitudeSample | None = None
-        self._depth: DepthSample | None = None
-        self._ticks: deque[_Tick] = deque()
+        self._dvl = None         # last valid DVL sample (DvlSample)
+        self._dvl_lost_t = None  # time of the first invalid sample after it
+        self._gyro = None        # (GyroSample)
+        self._att = None         # (AttitudeSample)
+        self._depth = None       # (DepthSample)
         self._fix_t = -math.inf
+        self._figures()
         self.fixes_applied = 0
         self.fixes_refused = 0
         self.last_refusal = ""
@@ -378,25 +703,143 @@ class WallEstimator:
         """Take back what :meth:`state` gave."""
         for k, v in state.items():
             setattr(self, k, v)
+        self._figures()
+
+    def _figures(self) -> None:
+        """The estimator's figures into :attr:`_st` (made, or restored: read by its compiled
+        calls from there)."""
+        st, (lx, ly, _) = self._st, self.lever_arm
+        st[_DVL_HOLD], st[_GYRO_TIMEOUT], st[_MAX_FIX_AGE] = (
+            self.dvl_hold_s, self.gyro_timeout_s, self.max_fix_age_s)
+        st[_HISTORY], st[_SIGMA_V], st[_SIGMA_R] = (
+            self.history_s, self.dr_sigma_v_mps, self.dr_sigma_r)
+        st[_LX], st[_LY], st[_POWER] = lx, ly, VARIANCE_POWER
+
+    # the latest samples: kept as they came (the state's), their floats in _st (the compiled
+    # calls'); the intake below sets both itself (fewer calls a sample than these setters)
+    def _get_dvl(self) -> DvlSample | None:
+        return self._dvl_s
+
+    def _set_dvl(self, s: DvlSample | None) -> None:
+        self._dvl_s, st = s, self._st
+        if s is None:
+            st[_HAS_DVL] = 0.0
+        else:
+            st[_HAS_DVL], st[_DVL_T], st[_DU], st[_DV], st[_DW] = 1.0, s.t, s.u, s.v, s.w
+
+    def _get_dvl_lost_t(self) -> float | None:
+        st = self._st
+        return float(st[_DVL_LOST_T]) if st[_DVL_LOST] != 0.0 else None
+
+    def _set_dvl_lost_t(self, t: float | None) -> None:
+        st = self._st
+        st[_DVL_LOST], st[_DVL_LOST_T] = (0.0, 0.0) if t is None else (1.0, t)
+
+    def _get_gyro(self) -> GyroSample | None:
+        return self._gyro_s
+
+    def _set_gyro(self, s: GyroSample | None) -> None:
+        self._gyro_s, st = s, self._st
+        if s is None:
+            st[_HAS_GYRO] = 0.0
+        else:
+            st[_HAS_GYRO], st[_GYRO_T], st[_GR] = 1.0, s.t, s.r
+
+    def _get_att(self) -> AttitudeSample | None:
+        return self._att_s
+
+    def _set_att(self, s: AttitudeSample | None) -> None:
+        self._att_s, st = s, self._st
+        if s is None:
+            st[_HAS_ATT] = 0.0
+        else:
+            st[_HAS_ATT], st[_APHI], st[_ATHETA] = 1.0, s.phi, s.theta
+
+    def _get_depth(self) -> DepthSample | None:
+        return self._depth_s
+
+    def _set_depth(self, s: DepthSample | None) -> None:
+        self._depth_s, st = s, self._st
+        if s is None:
+            st[_HAS_DEPTH] = 0.0
+        else:
+            st[_HAS_DEPTH], st[_DZ] = 1.0, s.z
+
+    def _get_fix_t(self) -> float:
+        """The last applied fix's capture time, s (-inf: none)."""
+        return float(self._st[_FIX_T])
+
+    def _set_fix_t(self, t: float) -> None:
+        self._st[_FIX_T] = t
+
+    def _get_fix_var(self) -> tuple[float, float]:
+        """The last applied fix's variance (x m^2, psi rad^2)."""
+        st = self._st
+        return float(st[_FIX_VX]), float(st[_FIX_VPSI])
+
+    def _set_fix_var(self, var: tuple[float, float]) -> None:
+        self._st[_FIX_VX], self._st[_FIX_VPSI] = var
+
+    def _get_ticks(self) -> deque:
+        """The tick history as a recording's start state holds it: ``(t, (v1, r, phi, theta),
+        x, psi, xdot)`` a tick, oldest first (made from :attr:`_ring`)."""
+        h, n = int(self._st[_HEAD]), int(self._st[_N])
+        return deque((t, ((a, b, c), r, phi, theta), x, psi, xdot)
+                     for t, a, b, c, r, phi, theta, x, psi, xdot in self._ring[h:h + n].tolist())
+
+    def _set_ticks(self, ticks) -> None:
+        """The history from ``(t, (v1, r, phi, theta), x, psi, xdot)`` tuples (or the named
+        tuples :class:`_Tick`, :class:`_Inputs` of a recording made before)."""
+        rows = [(t, v1[0], v1[1], v1[2], r, phi, theta, x, psi, xdot)
+                for t, (v1, r, phi, theta), x, psi, xdot in ticks]
+        self._ring = np.zeros((max(_RING_ROWS, 2 * len(rows)), _RING_COLUMNS))
+        if rows:
+            self._ring[:len(rows)] = rows
+        self._st[_HEAD], self._st[_N] = 0.0, len(rows)
+
+    # (data descriptors, as the surge monitor's slots: attributes of the state)
+    _dvl = _Kept(_get_dvl, _set_dvl)
+    _dvl_lost_t = _Kept(_get_dvl_lost_t, _set_dvl_lost_t)
+    _gyro = _Kept(_get_gyro, _set_gyro)
+    _att = _Kept(_get_att, _set_att)
+    _depth = _Kept(_get_depth, _set_depth)
+    _fix_t = _Kept(_get_fix_t, _set_fix_t)
+    _fix_var = _Kept(_get_fix_var, _set_fix_var)
+    _ticks = _Kept(_get_ticks, _set_ticks)
+
+    def _grow(self) -> None:
+        """The ring twice as long, the history at its start."""
+        self._ticks = self._ticks
 
     # ---------------------------------------------------------------------- intake
     def on_dvl(self, s: DvlSample) -> None:
         """Latest-value intake of a DVL sample (an invalid one starts the hold timer)."""
         if s.valid and math.isfinite(s.u) and math.isfinite(s.v) and math.isfinite(s.w):
-            self._dvl = s
-            self._dvl_lost_t = None
-        elif self._dvl_lost_t is None:
+            self._dvl_s, st = s, self._st   # (the _dvl setter's, and the hold timer's)
+            st[_HAS_DVL], st[_DVL_T], st[_DU], st[_DV], st[_DW] = 1.0, s.t, s.u, s.v, s.w
+            st[_DVL_LOST] = 0.0
+        elif self._st[_DVL_LOST] == 0.0:
             self._dvl_lost_t = float(s.t)
 
     def on_gyro(self, s: GyroSample) -> None:
         """Latest-value intake of the yaw rate (invalid samples are ignored)."""
         if s.valid and math.isfinite(s.r):
-            self._gyro = s
+            if self._gyro_s is None:   # (the _gyro setter's; its flag set once)
+                self._gyro = s
+                return
+            self._gyro_s, st = s, self._st
+            st[_GYRO_T] = s.t
+            st[_GR] = s.r
 
     def on_attitude(self, s: AttitudeSample) -> None:
         """Latest-value intake of roll and pitch (the absolute yaw is not used)."""
         if math.isfinite(s.phi) and math.isfinite(s.theta):
-            self._att = s
+            if self._att_s is None:   # (the _att setter's; its flag set once)
+                self._att = s
+                return
+            self._att_s, st = s, self._st
+            st[_APHI] = s.phi
+            st[_ATHETA] = s.theta
 
     def on_depth(self, s: DepthSample) -> bool:
         """Intake of the depth of CO, gated against the last accepted sample.
@@ -411,7 +854,7 @@ class WallEstimator:
             self.depth_refused += 1
             self.last_depth_refusal = f"depth {s.z!r} is not a number"
             return False
-        last = self._depth
+        last = self._depth_s   # (the _depth descriptor's)
         if last is None:
             self._depth = s
             return True
@@ -419,7 +862,8 @@ class WallEstimator:
         dt = s.t - last.t
         allowed = self.depth_gate_m + self.depth_rate_max_mps * (dt if dt > 0.0 else 0.0)
         if abs(jump) <= allowed:
-            self._depth = s
+            self._depth_s = s
+            self._st[_DZ] = s.z   # (the _depth setter's, its flag set with the first)
             self._depth_refused_since = None
             return True
         if self._depth_refused_since is None:
@@ -436,40 +880,12 @@ class WallEstimator:
                                    f"(gate {allowed:.2f} m) refused")
         return False
 
-    # ---------------------------------------------------------------------- inputs
-    def _inputs(self, t: float) -> tuple[tuple, tuple[float, float, float], str]:
-        """The inputs at ``t``, ``(v1, r, phi, theta)`` (a tick's layout, :class:`_Inputs`),
-        the DVL's velocity of CO (held through a short loss, 0 after it) and "ok" or why the
-        dead reckoning is not live."""
-        d = self._dvl
-        if d is None:
-            u, v, w, why = 0.0, 0.0, 0.0, "no DVL velocity yet"
-        else:
-            held_for = t - d.t
-            if held_for > self.dvl_hold_s:
-                u, v, w = 0.0, 0.0, 0.0
-                why = (f"DVL stale {held_for:.1f} s" if self._dvl_lost_t is None
-                       else f"DVL bottom lock lost {t - self._dvl_lost_t:.1f} s")
-            else:
-                u, v, w, why = d.u, d.v, d.w, "ok"
-        g = self._gyro
-        if g is not None and t - g.t <= self.gyro_timeout_s:
-            r = g.r
-        else:
-            r = 0.0
-            if why == "ok":
-                why = "no gyro yet" if g is None else f"gyro stale {t - g.t:.1f} s"
-        a = self._att
-        phi, theta = (a.phi, a.theta) if a is not None else (0.0, 0.0)
-        lx, ly, _ = self.lever_arm
-        v1 = (u - ly * r, v + lx * r, w)  # v_CO + (0, 0, r) x r_s
-        return (v1, r, phi, theta), (u, v, w), why
-
     # ---------------------------------------------------------------------- propagation
     def propagate(self, t: float) -> Estimate:
         """Advance the estimate to control time ``t`` (trapezoidal rule, paper II-B-2:
-        :func:`dead_reckoning_step`, with the along-wall rate and the wrap in one compiled
-        call, :func:`dead_reckoning_tick`; its variance :func:`dead_reckoning_variance`).
+        :func:`dead_reckoning_step`; the inputs' holds, the step, the along-wall rate, the
+        wrap, the history and the variance in one compiled call, :func:`propagate_state`,
+        in place).
 
         Parameters
         ----------
@@ -481,77 +897,46 @@ class WallEstimator:
         Estimate
         """
         t = float(t)
-        ticks = self._ticks
-        if ticks and t < ticks[-1][0]:
-            self._restamp_fix(t)
-        inp, uvw, why = self._inputs(t)
-        v1, r, phi, theta = inp
-        ydot = None
-        if ticks and t == ticks[-1][0]:
-            # same instant again (or a fix was just applied at t): keep the state, refresh
-            # the inputs
-            _, _, x, psi, _ = ticks.pop()
-            xdot = distance_rate(psi, phi, theta, v1) if math.isfinite(x) else 0.0
-        elif ticks and math.isfinite(ticks[-1][2]):
-            t0, (_, r0, _, _), x0, psi0, xdot0 = ticks[-1]
-            x, psi, xdot, ydot, psi_w = dead_reckoning_tick(x0, psi0, xdot0, r0, t - t0, r,
-                                                            phi, theta, v1, uvw)
-        else:
-            x, psi, xdot = math.nan, math.nan, 0.0
-        ticks.append((t, inp, x, psi, xdot))
-        cut = t - self.history_s
-        while len(ticks) > 2 and ticks[1][0] < cut:
-            ticks.popleft()
-        # the estimate
-        age = t - self._fix_t
-        d = self._depth
-        z = d.z if d is not None else math.nan
-        has_x = math.isfinite(x)
-        status = why
-        if status == "ok":
-            if not has_x:
-                status = "no sonar fix yet"
-            elif age > self.max_fix_age_s:
-                status = f"last fix {age:.1f} s old"
-            elif not math.isfinite(z):
-                status = "no depth yet"
-        if ydot is not None:   # the dead reckoning's tick (above) gave both
-            psi = psi_w   # integrated unwrapped
-        elif math.isfinite(psi):
-            ydot = along_wall_rate(psi, phi, theta, uvw)
-            psi = wrap(psi)  # integrated unwrapped
-        else:
-            ydot = math.nan
-        var_x, var_psi = (dead_reckoning_variance(self._fix_var, self.dr_sigma_v_mps,
-                                                  self.dr_sigma_r, age if age > 0.0 else 0.0)
-                          if has_x else (math.inf, math.inf))   # variance_at(t)
-        u, v, w = uvw
+        code = propagate_state(t, self._st, self._ring)
+        while code:   # (rarely: nothing was changed)
+            if code == _FULL:
+                self._grow()
+            else:
+                self._restamp_fix(t)
+            code = propagate_state(t, self._st, self._ring)
+        return self.estimate()
+
+    def estimate(self) -> Estimate:
+        """The last tick's estimate (:meth:`propagate`'s), made from :attr:`_st`."""
+        (t, x, psi, z, ydot, u, v, w, r, phi, theta, age, var_x, var_psi, code, num,
+         dr) = self._st[:_N_EST].tolist()
         est = _new(Estimate)   # Estimate(t, x, psi, ...): its __dict__ at once (_new above)
         _set(est, "__dict__", {"t": t, "x": x, "psi": psi, "z": z, "ydot": ydot, "u": u,
                                "v": v, "w": w, "r": r, "phi": phi, "theta": theta,
-                               "fix_age_s": age, "valid": status == "ok", "status": status,
-                               "var_x": var_x, "var_psi": var_psi,
-                               "dead_reckoning": why == "ok" and has_x})
+                               "fix_age_s": age, "valid": code == 0.0,
+                               "status": "ok" if code == 0.0 else status_text(int(code), num),
+                               "var_x": var_x, "var_psi": var_psi, "dead_reckoning": dr != 0.0})
         return est
 
     def _restamp_fix(self, t: float) -> None:
         """``t`` before the last tick: a fix stamped ahead of the control clock (clock offset
         between the sonar and the core) is taken as captured now rather than stop the loop;
         anything else is a clock going backwards (ValueError)."""
-        ticks = self._ticks
-        last = ticks[-1]
-        if last[0] == self._fix_t and (len(ticks) < 2 or ticks[-2][0] <= t):
-            ticks[-1] = (t,) + tuple(last[1:])
-            self._fix_t = t
+        st, ring = self._st, self._ring
+        h, n = int(st[_HEAD]), int(st[_N])
+        last = ring[h + n - 1, _RT]
+        if last == st[_FIX_T] and (n < 2 or ring[h + n - 2, _RT] <= t):
+            ring[h + n - 1, _RT] = t
+            st[_FIX_T] = t
         else:
             raise ValueError(f"propagate: t = {t:.6f} s is before the last tick "
-                             f"{last[0]:.6f} s")
+                             f"{float(last):.6f} s")
 
     # ---------------------------------------------------------------------- fixes
     def reset(self, t: float) -> None:
         """Forget every fix and the tick history (arming does so), keep the latest sensor
         samples, and start the history again at ``t`` as a new estimator would."""
-        self._ticks = deque()
+        self._st[_HEAD], self._st[_N] = 0.0, 0.0
         self._fix_t = -math.inf
         self._fix_var = (math.inf, math.inf)
         self.propagate(t)
@@ -584,37 +969,14 @@ class WallEstimator:
         if tc <= self._fix_t:
             return self._refuse(f"fix captured at {tc:.3f} s is not newer than the last "
                                 f"applied one ({self._fix_t:.3f} s)")
-        ticks = self._ticks
-        if not ticks or tc >= ticks[-1][0]:
-            inp, _, _ = self._inputs(tc)
-            if ticks and tc == ticks[-1][0]:
-                inp = ticks[-1][1]
-                ticks.pop()
-            v1, _, phi, theta = inp
-            ticks.append((tc, inp, x, psi, distance_rate(psi, phi, theta, v1)))
-        else:
-            if tc < ticks[0][0]:
-                return self._refuse(f"fix captured at {tc:.3f} s is older than the kept "
-                                    f"history (from {ticks[0][0]:.3f} s)")
-            k = bisect_left(ticks, tc, key=_tick_time)  # first tick at/after tc (times ascend)
-            later = [ticks.pop() for _ in range(len(ticks) - k)]   # ticks k.. off the end
-            later.reverse()
-            if later[0][0] == tc:
-                inp = later.pop(0)[1]
-            else:
-                a, b = ticks[-1], later[0]
-                inp = _lerp_inputs(a[1], b[1], (tc - a[0]) / (b[0] - a[0]))
-            v1, r0, phi, theta = inp
-            prev = (tc, inp, x, psi, distance_rate(psi, phi, theta, v1))
-            ticks.append(prev)
-            for tk in later:   # re-integrated on top of the fix with their own inputs
-                t1, inp1 = tk[0], tk[1]
-                v1, r1, phi, theta = inp1
-                x, psi, xdot = dead_reckoning_step(x, psi, prev[4], r0, t1 - prev[0], r1, phi,
-                                                   theta, v1)
-                prev = (t1, inp1, x, psi, xdot)
-                ticks.append(prev)
-                r0 = r1
+        code = restart_at_fix(tc, x, psi, self._st, self._ring)
+        if code == 2:   # (the ring full, nothing changed)
+            self._grow()
+            code = restart_at_fix(tc, x, psi, self._st, self._ring)
+        if code == 1:
+            st, ring = self._st, self._ring
+            return self._refuse(f"fix captured at {tc:.3f} s is older than the kept "
+                                f"history (from {float(ring[int(st[_HEAD]), _RT]):.3f} s)")
         self._fix_t = tc
         self._fix_var = (float(variance[0]), float(variance[1]))
         self.fixes_applied += 1
@@ -631,23 +993,7 @@ class WallEstimator:
         detector's jump gate: interpolated in the tick history, extrapolated with the last
         rates beyond the last tick; (nan, nan) before the first fix.
         """
-        t = float(t)
-        ticks = self._ticks
-        if not ticks or not math.isfinite(ticks[-1][2]):
-            return math.nan, math.nan
-        t1, (_, r1, _, _), x1, psi1, xdot1 = ticks[-1]
-        if t >= t1:
-            dt = t - t1
-            return x1 + dt * xdot1, wrap(psi1 + dt * r1)
-        if t <= ticks[0][0]:
-            return ticks[0][2], wrap(ticks[0][3])
-        k = bisect_left(ticks, t, key=_tick_time)   # first tick at/after t (times ascend)
-        ta, _, xa, psia, _ = ticks[k - 1]
-        tb, _, xb, psib, _ = ticks[k]
-        if not (math.isfinite(xa) and math.isfinite(xb)):
-            return (xb, psib) if math.isfinite(xb) else (math.nan, math.nan)
-        f = (t - ta) / (tb - ta)
-        return xa + f * (xb - xa), wrap(psia + f * (psib - psia))
+        return predicted_state(float(t), self._st, self._ring)
 
     def variance_at(self, t: float) -> tuple[float, float]:
         """Variance (x m^2, psi rad^2) of the estimate at time ``t``: the last fix's noise
@@ -655,7 +1001,8 @@ class WallEstimator:
         (:func:`dead_reckoning_variance`); (inf, inf) before the first fix."""
         a = float(t) - self._fix_t
         return dead_reckoning_variance(self._fix_var, self.dr_sigma_v_mps, self.dr_sigma_r,
-                                       a if a > 0.0 else 0.0)   # max(0, a) (NaN: 0)
+                                       a if a > 0.0 else 0.0,   # max(0, a) (NaN: 0)
+                                       VARIANCE_POWER)
 
     def fix_age(self, t: float) -> float:
         """Time since the capture of the last applied fix, s (inf if none)."""

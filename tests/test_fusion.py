@@ -425,8 +425,31 @@ def test_a_start_state_recorded_with_named_tuple_ticks_goes_on_to_the_same_bits(
     assert len(old["_ticks"]) == 82 and type(old["_ticks"][0]) is _Tick
     b = WallEstimator()
     b.restore(decode(encode(old)))
-    assert type(b._ticks[0]) is _Tick
+    # (the history held as the ring's rows: the same floats as the recorded tuples, by repr)
+    assert repr(list(b._ticks)) == repr(list(state["_ticks"]))
     fixes = {5: (1.61, 2.4, 0.11), 40: (2.3, 2.42, 0.09)}   # the first 3 ticks late
     ra, rb = _waves_run(a, 1.6, 60, fixes), _waves_run(b, 1.6, 60, fixes)
     assert ra[6][0] is True and ra[-1].valid and len(ra) == len(rb) == 62
     assert [repr(e) for e in ra] == [repr(e) for e in rb]   # every float's repr is its bits
+
+
+def test_a_history_longer_than_its_ring_grows_and_a_restored_copy_goes_on_to_the_same_bits():
+    """The tick history is a ring of rows in the estimator's arrays (issue 25): with 12 s of
+    history (600 ticks, more than the ring's first 256 rows: it grows, and moves its rows to
+    its start as the old ones are dropped), late fixes captured between ticks and at a tick
+    are re-integrated over it; an estimator restored from a recording's start state made
+    half way (its history as the tuples recordings hold) goes on to the same bits."""
+    from core.engine.state import decode, encode
+    a = WallEstimator(history_s=12.0)
+    fixes = {k: (DT * (k - 3) + (0.007 if k % 2 else 0.0), 2.5 + 0.01 * (k % 5), 0.1)
+             for k in range(20, 1200, 47)}
+    first = _waves_run(a, 0.0, 800, fixes)
+    assert len(a._ticks) > 600 and a._ring.shape[0] > 256
+    b = WallEstimator(history_s=12.0)
+    b.restore(decode(encode(a.state())))
+    later = {k - 800: (tc, x, psi) for k, (tc, x, psi) in fixes.items() if k >= 800}
+    ra, rb = _waves_run(a, 800 * DT, 400, later), _waves_run(b, 800 * DT, 400, later)
+    applied = [e[0] for e in first + ra if isinstance(e, tuple)]
+    assert len(applied) == 26 and all(applied)
+    assert ra[-1].valid and [repr(e) for e in ra] == [repr(e) for e in rb]
+    assert repr(a.state()) == repr(b.state())

@@ -116,6 +116,14 @@ NOT_STATE: dict[str, dict[str, tuple[str, str]]] = {
     },
     "fusion": {
         "lever_arm": (CONFIG, "EngineConfig.lever_arm"),
+        "_st": (DERIVED, "the estimator's array: the last tick's estimate (built by propagate "
+                         "again), the latest samples' floats and the last fix (the state's "
+                         "_dvl ... _fix_var, read from it) and the history's place in _ring"),
+        "_ring": (DERIVED, "the tick history's ring (the state's _ticks, made from it)"),
+        "_dvl_s": (DERIVED, "the state's _dvl (its property's)"),
+        "_gyro_s": (DERIVED, "the state's _gyro (its property's)"),
+        "_att_s": (DERIVED, "the state's _att (its property's)"),
+        "_depth_s": (DERIVED, "the state's _depth (its property's)"),
     },
     "detector": {
         "_compare_fits": (CONFIG, "whether the alternative fits run: display only"),
