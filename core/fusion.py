@@ -999,8 +999,10 @@ class WallEstimator:
         """Variance (x m^2, psi rad^2) of the estimate at time ``t``: the last fix's noise
         figure grown with the dead-reckoning time since its capture
         (:func:`dead_reckoning_variance`); (inf, inf) before the first fix."""
-        a = float(t) - self._fix_t
-        return dead_reckoning_variance(self._fix_var, self.dr_sigma_v_mps, self.dr_sigma_r,
+        st = self._st   # (the fix's time and variance read from the array at once)
+        fix_t, var_x, var_psi = st[_FIX_T:_FIX_VPSI + 1].tolist()
+        a = float(t) - fix_t
+        return dead_reckoning_variance((var_x, var_psi), self.dr_sigma_v_mps, self.dr_sigma_r,
                                        a if a > 0.0 else 0.0,   # max(0, a) (NaN: 0)
                                        VARIANCE_POWER)
 

@@ -43,7 +43,7 @@ class ControlLaws:
         # the along-wall speed this tick steers to, m/s (what a run is scored against): ydot_d,
         # 0 in TOO NEAR and station keeping, WALL END's; None when nothing is held
         self.ydot_d_in_force = None
-        return getattr(self, self.control_laws[self.mode])(est)
+        return getattr(self, self.control_laws[self.mode_state.mode])(est)
 
     def _law_search(self, est: Estimate) -> np.ndarray:
         """SEARCHING: station keeping (:meth:`_station_keep`) holding the point where it
