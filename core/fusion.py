@@ -667,6 +667,9 @@ class WallEstimator:
         #: the last tick's estimate, the latest samples' floats, these figures, the last fix,
         #: the history's place in :attr:`_ring`; updated in place by the compiled propagate
         self._st = np.zeros(_N_STATE)
+        #: the same array as a memoryview, for the intake's stores (~50 ns a float against
+        #: numpy's ~110)
+        self._stv = memoryview(self._st)
         #: the tick history, a row a tick (``_RT`` ...), ``_N`` rows from ``_HEAD``
         self._ring = np.zeros((_RING_ROWS, _RING_COLUMNS))
         self._fix_var = (math.inf, math.inf)
@@ -815,7 +818,7 @@ class WallEstimator:
     def on_dvl(self, s: DvlSample) -> None:
         """Latest-value intake of a DVL sample (an invalid one starts the hold timer)."""
         if s.valid and math.isfinite(s.u) and math.isfinite(s.v) and math.isfinite(s.w):
-            self._dvl_s, st = s, self._st   # (the _dvl setter's, and the hold timer's)
+            self._dvl_s, st = s, self._stv   # (the _dvl setter's, and the hold timer's)
             st[_HAS_DVL], st[_DVL_T], st[_DU], st[_DV], st[_DW] = 1.0, s.t, s.u, s.v, s.w
             st[_DVL_LOST] = 0.0
         elif self._st[_DVL_LOST] == 0.0:
@@ -827,7 +830,7 @@ class WallEstimator:
             if self._gyro_s is None:   # (the _gyro setter's; its flag set once)
                 self._gyro = s
                 return
-            self._gyro_s, st = s, self._st
+            self._gyro_s, st = s, self._stv
             st[_GYRO_T] = s.t
             st[_GR] = s.r
 
@@ -837,7 +840,7 @@ class WallEstimator:
             if self._att_s is None:   # (the _att setter's; its flag set once)
                 self._att = s
                 return
-            self._att_s, st = s, self._st
+            self._att_s, st = s, self._stv
             st[_APHI] = s.phi
             st[_ATHETA] = s.theta
 
@@ -863,7 +866,7 @@ class WallEstimator:
         allowed = self.depth_gate_m + self.depth_rate_max_mps * (dt if dt > 0.0 else 0.0)
         if abs(jump) <= allowed:
             self._depth_s = s
-            self._st[_DZ] = s.z   # (the _depth setter's, its flag set with the first)
+            self._stv[_DZ] = s.z   # (the _depth setter's, its flag set with the first)
             self._depth_refused_since = None
             return True
         if self._depth_refused_since is None:
