@@ -670,6 +670,7 @@ class WallEstimator:
         #: the same array as a memoryview, for the intake's stores (~50 ns a float against
         #: numpy's ~110)
         self._stv = memoryview(self._st)
+        self._est_v = self._st[:_N_EST]   # (the estimate's part, a view: Estimate's floats)
         #: the tick history, a row a tick (``_RT`` ...), ``_N`` rows from ``_HEAD``
         self._ring = np.zeros((_RING_ROWS, _RING_COLUMNS))
         self._fix_var = (math.inf, math.inf)
@@ -912,7 +913,7 @@ class WallEstimator:
     def estimate(self) -> Estimate:
         """The last tick's estimate (:meth:`propagate`'s), made from :attr:`_st`."""
         (t, x, psi, z, ydot, u, v, w, r, phi, theta, age, var_x, var_psi, code, num,
-         dr) = self._st[:_N_EST].tolist()
+         dr) = self._est_v.tolist()
         est = _new(Estimate)   # Estimate(t, x, psi, ...): its __dict__ at once (_new above)
         _set(est, "__dict__", {"t": t, "x": x, "psi": psi, "z": z, "ydot": ydot, "u": u,
                                "v": v, "w": w, "r": r, "phi": phi, "theta": theta,

@@ -120,6 +120,7 @@ NOT_STATE: dict[str, dict[str, tuple[str, str]]] = {
                          "again), the latest samples' floats and the last fix (the state's "
                          "_dvl ... _fix_var, read from it) and the history's place in _ring"),
         "_stv": (DERIVED, "_st as a memoryview (the intake's stores)"),
+        "_est_v": (DERIVED, "a view of _st: the last tick's estimate"),
         "_ring": (DERIVED, "the tick history's ring (the state's _ticks, made from it)"),
         "_dvl_s": (DERIVED, "the state's _dvl (its property's)"),
         "_gyro_s": (DERIVED, "the state's _gyro (its property's)"),
