@@ -45,6 +45,7 @@ from core.blas import gemv
 from core.fossen import (SONAR_LEVER_ARM, J1_nb, J1_rows_nb, coriolis_matrix, damping_matrix,
                          restoring_forces, rigid_body_mass, wrap, wrap_nb)
 from core.fusion import along_wall_rate
+from core.actuator_monitor import surge_step_sonar
 from core.tuning import segment_update
 from core.validate import ParameterError, bounded as _bounded, number as _number
 
@@ -736,6 +737,29 @@ _TICK_SIGNATURE = ("(" + ", ".join(["float64"] * 13) + ", float64[::1], float64[
 NO_SEGMENT = np.zeros((5, 12))
 
 
+@njit(cache=True)
+def thrust_sent(tau, thrust_on: bool) -> bool:
+    """The rule of what a tick sends: its thrust ``tau`` (X, Y, Z, N) when its thrust is on
+    (armed, a mode that flies) and all four are finite; else zero thrust (the engine alarms a
+    non-finite one).
+
+    Parameters
+    ----------
+    tau : sequence of 4 floats
+        The tick's saturated thrust, N and N m.
+    thrust_on : bool
+        The tick's thrust is sent (``core.engine.Engine.tick``'s judgement before its law).
+
+    Notes
+    -----
+    The one rule for both: :func:`control_tick` calls it compiled (the thrust the tuning
+    journal takes), the engine's tick as Python on the thrust's floats (``py_func``: a
+    compiled call from Python costs more than the four ``isfinite``).
+    """
+    return thrust_on and (math.isfinite(tau[0]) and math.isfinite(tau[1])
+                          and math.isfinite(tau[2]) and math.isfinite(tau[3]))
+
+
 @njit(_TICK_SIGNATURE, cache=True)
 def control_tick(x: float, psi: float, z: float, phi: float, theta: float, u: float, v: float,
                  w: float, r: float, x_d: float, z_d: float, psi_d: float, ydot_d: float,
@@ -782,8 +806,8 @@ def control_tick(x: float, psi: float, z: float, phi: float, theta: float, u: fl
         The tick's time for the journal, s; NaN: the journal is not taken here.
     thrust_on : bool
         The engine sends this tick's thrust (armed, a mode that flies): the journal takes
-        ``tau`` when it is also finite, else zero thrust (what the engine's tick then sends:
-        its own check of the same values, :meth:`core.engine.Engine.tick`).
+        ``tau`` when it is also finite, else zero thrust (:func:`thrust_sent`, the rule the
+        engine's tick sends by, :meth:`core.engine.Engine.tick`).
 
     Returns
     -------
@@ -830,12 +854,54 @@ def control_tick(x: float, psi: float, z: float, phi: float, theta: float, u: fl
     if dt > 0.0:
         integral_action(I, fi, sat, (e_x, e_ydot, e_z), dt, k_i, tau_max, (True, True, True))
     if not math.isnan(seg_t):   # the tick into the journal's segment, as the engine sends it
-        sent = tau
-        if not (thrust_on and math.isfinite(tau[0]) and math.isfinite(tau[1])
-                and math.isfinite(tau[2]) and math.isfinite(tau[3])):
-            sent = np.zeros(4)
+        sent = tau if thrust_sent(tau, thrust_on) else np.zeros(4)
         segment_update(seg, seg_t, x - x_d, math.degrees(e_psi), e_z, e_ydot, sent, flags != 0)
     return flags, x - x_d, e_psi, e_z, e_ydot, nu_d, nu_d_dot
+
+
+#: :func:`looked_control_tick`'s signature: the surge monitor's step's (its window, state and
+#: constants, then 10 floats), then :func:`control_tick`'s
+_LOOKED_SIGNATURE = ("(float64[:, ::1], float64[::1], float64[:, ::1], "
+                     + ", ".join(["float64"] * 10) + ", " + _TICK_SIGNATURE[1:])
+
+
+@njit(_LOOKED_SIGNATURE, cache=True)
+def looked_control_tick(ring: np.ndarray, st: np.ndarray, k: np.ndarray, t_look: float,
+                        X: float, u_l: float, v_l: float, w_l: float, r_l: float,
+                        phi_l: float, theta_l: float, psi_l: float, lever_x_l: float,
+                        x: float, psi: float, z: float, phi: float, theta: float, u: float,
+                        v: float, w: float, r: float, x_d: float, z_d: float, psi_d: float,
+                        ydot_d: float, work: np.ndarray, law: np.ndarray, dt: float,
+                        tau: np.ndarray, seg: np.ndarray, seg_t: float, thrust_on: bool):
+    """A calm tick's look and law in one compiled call (the engine's steady tick): the surge
+    monitor's step (:func:`core.actuator_monitor.surge_step_sonar`, the ladder's tick look,
+    ``core.engine.evasion``), then, when it has nothing to say, :func:`control_tick`.
+
+    Parameters
+    ----------
+    ring, st, k, t_look, X, u_l, v_l, w_l, r_l, phi_l, theta_l, psi_l, lever_x_l
+        :func:`core.actuator_monitor.surge_step_sonar`'s arguments.
+    x, ..., thrust_on
+        :func:`control_tick`'s.
+
+    Returns
+    -------
+    code : int
+        The monitor's step's code: 0, nothing to say, and the law ran; any other (news, or
+        the tick left to the monitor's own update), the law did not run (nothing of it
+        written): the ladder judges the news first.
+    flags, e_x, e_psi, e_z, e_ydot, nu_d, nu_d_dot
+        :func:`control_tick`'s (zero and NaN when the law did not run).
+    """
+    code = surge_step_sonar(ring, st, k, t_look, X, u_l, v_l, w_l, r_l, phi_l, theta_l, psi_l,
+                            lever_x_l)
+    if code != 0:
+        nan4 = (math.nan, math.nan, math.nan, math.nan)
+        return code, 0, math.nan, math.nan, math.nan, math.nan, nan4, nan4
+    flags, e_x, e_psi, e_z, e_ydot, nu_d, nu_d_dot = control_tick(
+        x, psi, z, phi, theta, u, v, w, r, x_d, z_d, psi_d, ydot_d, work, law, dt, tau, seg,
+        seg_t, thrust_on)
+    return 0, flags, e_x, e_psi, e_z, e_ydot, nu_d, nu_d_dot
 
 
 # --------------------------------------------------------------------------------------------
@@ -1107,7 +1173,8 @@ class WallFollower:
              v: float, w: float, r: float, dt: float = 0.0, x_d: float | None = None,
              z_d: float | None = None, ydot_d: float | None = None,
              segment: np.ndarray | None = None, t: float = math.nan,
-             thrust_on: bool = False, keep: bool = False) -> tuple:
+             thrust_on: bool = False, keep: bool = False, look: tuple | None = None
+             ) -> tuple | int:
         """One tick from the estimated state, as a tuple in the order of
         :class:`ControlOutput`'s fields (what :meth:`step` returns, without building it: the
         engine's tick reads this). ``x_d``, ``z_d``, ``ydot_d``: the setpoint's replaced for
@@ -1117,7 +1184,10 @@ class WallFollower:
         that takes this tick at time ``t`` (s) in the same compiled call, with the thrust if
         it is sent (:func:`control_tick`); None: no journal. ``keep``: the tick's tau_raw
         and tau_i returned as the follower's own two arrays, which the next tick writes
-        again (the engine's, read within its tick), not as copies. Other parameters as
+        again (the engine's, read within its tick), not as copies. ``look``: the surge
+        monitor's step's arguments (the engine's calm tick: its tick look in the law's
+        compiled call, :func:`looked_control_tick`); when that step has something to say, its
+        code (an int) is returned and nothing else is done. Other parameters as
         :meth:`step`."""
         sp = self._setpoint
         k, g, m, v_max = self._k, self._gains, self._model, self.approach_speed_mps
@@ -1127,11 +1197,22 @@ class WallFollower:
         tau = _empty(4)
         # the errors, eq. 7, its rate, eq. 8 with the integral force, saturation, then the
         # integrators (compiled: control_tick; the saturation flags one of SATURATION_FLAGS)
-        flags, e_x, e_psi, e_z, e_ydot, nu_d, nu_d_dot = control_tick(
-            x, psi, z, phi, theta, u, v, w, r, sp.x_d if x_d is None else x_d,
-            sp.z_d if z_d is None else z_d, sp.psi_d, sp.ydot_d if ydot_d is None else ydot_d,
-            self._work, k[4], dt, tau, NO_SEGMENT if segment is None else segment,
-            math.nan if segment is None else t, thrust_on)
+        if look is None:
+            flags, e_x, e_psi, e_z, e_ydot, nu_d, nu_d_dot = control_tick(
+                x, psi, z, phi, theta, u, v, w, r, sp.x_d if x_d is None else x_d,
+                sp.z_d if z_d is None else z_d, sp.psi_d,
+                sp.ydot_d if ydot_d is None else ydot_d, self._work, k[4], dt, tau,
+                NO_SEGMENT if segment is None else segment, math.nan if segment is None else t,
+                thrust_on)
+        else:
+            code, flags, e_x, e_psi, e_z, e_ydot, nu_d, nu_d_dot = looked_control_tick(
+                *look, x, psi, z, phi, theta, u, v, w, r, sp.x_d if x_d is None else x_d,
+                sp.z_d if z_d is None else z_d, sp.psi_d,
+                sp.ydot_d if ydot_d is None else ydot_d, self._work, k[4], dt, tau,
+                NO_SEGMENT if segment is None else segment, math.nan if segment is None else t,
+                thrust_on)
+            if code:
+                return code
         tau_raw, f_I = (self._tau_raw, self._f_I) if keep else (self._tau_raw.copy(),
                                                                 self._f_I.copy())
         return (tau, tau_raw, SATURATION_FLAGS[flags], nu_d, nu_d_dot, e_x, e_psi, e_z, e_ydot,

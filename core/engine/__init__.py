@@ -38,11 +38,10 @@ from typing import Any, Callable
 import numpy as np
 
 from core.actuator_monitor import SurgeResponseMonitor
-from core.control import NominalModel, WallFollower
+from core.control import SATURATION_FLAGS, NominalModel, WallFollower, thrust_sent
 from core.detect import WallDetector, WallFix, WallLine
 from core.fusion import ConsistencyMonitor, Estimate, WallEstimator
 from core.link import Link
-from core.recording.base import SAMPLE_DEVICES   # the tick record's samples' devices, in order
 from core.messages import (AttitudeSample, AutopilotState, AutopilotText, DepthSample, DeviceRefusal,
                            DvlSample, GyroSample, SonarBeam, SonarDetection, SonarFrame)
 from core.tuning import TuningJournal
@@ -79,7 +78,10 @@ __all__ = ["Engine", "CORNER", "DISARMED", "FAILSAFE", "IDENT", "IDENT_FROM", "L
 
 
 _perf_counter = time.perf_counter
-_isfinite = math.isfinite
+#: the saturation flags of a tick of eqs. 7-8 that clipped no axis (the shared array)
+_UNSATURATED = SATURATION_FLAGS[0]
+#: the rule of what a tick sends, its Python (core.control.thrust_sent's own function)
+_thrust_sent = thrust_sent.py_func
 #: the zero thrust command's floats (the tick record's ``tau`` when zero thrust is sent)
 _ZERO4 = (0.0, 0.0, 0.0, 0.0)
 _NAN = math.nan
@@ -146,10 +148,12 @@ class Engine(ModeLadder, ControlLaws, Perception, LostWall, Evasion, Ident, Watc
         self._sat_alerted = False
         self.errors = {"e_x": None, "e_psi_deg": None, "e_z": None, "e_ydot": None}
         #: within a tick, between its thrust decision and its law: the tick's time for the
-        #: law to take the tick into the tuning journal (NaN otherwise, or once taken),
-        #: whether the tick's thrust is sent, and whether the law took the tick
-        #: (core.engine.laws._follow)
-        self._journal_t, self._thrust_on, self._journal_taken = math.nan, False, False
+        #: law to take the tick into the tuning journal (NaN otherwise, or once the law took
+        #: it: core.engine.laws._follow) and whether the tick's thrust is sent
+        self._journal_t, self._thrust_on = math.nan, False
+        #: within a tick only: a quiet tick's surge look left to its law (the arguments of
+        #: the monitor's compiled step: ModeLadder._update_mode, ControlLaws._follow), None
+        self._look: tuple | None = None
         #: the along-wall speed the last tick steered to, m/s (None: nothing held; _control)
         self.ydot_d_in_force: float | None = None
         #: SEARCHING's dead-reckoned position hold (core.station), None until station keeping
@@ -173,7 +177,8 @@ class Engine(ModeLadder, ControlLaws, Perception, LostWall, Evasion, Ident, Watc
         # start the estimator's history at the link's current time, so that a frame captured
         # before the first tick (e.g. at t = 0, delivered after the sonar latency) can be used
         self.estimate = self.fusion.propagate(self.t)
-        self._tick_samples = (0, 0, 0, 0, 0)   # the last tick's samples (SAMPLE_DEVICES)
+        #: the last tick's samples by device (core.recording.base.SAMPLE_DEVICES' order)
+        self._tick_samples = (0, 0, 0, 0, 0)
         #: the link whose optional ``report`` (the wall state for a ground station) was
         #: looked up, and that method or None (looked up again when the link is another)
         self._report_link: Any = None
@@ -228,7 +233,7 @@ class Engine(ModeLadder, ControlLaws, Perception, LostWall, Evasion, Ident, Watc
             stats.period.append(t - self._last_tick_t)
         self._last_tick_t = t
         self.t = t
-        # the samples by device, counted in locals (the order of SAMPLE_DEVICES)
+        # the samples by device, counted in locals (the order of core.recording.base.SAMPLE_DEVICES)
         n_dvl = n_gyro = n_att = n_depth = n_sonar = 0
         frames: list[SonarFrame | SonarDetection] = []
         beams: list[SonarBeam] = []
@@ -275,28 +280,27 @@ class Engine(ModeLadder, ControlLaws, Perception, LostWall, Evasion, Ident, Watc
         self._tick_samples = (n_dvl, n_gyro, n_att, n_depth, n_sonar)
         est = fu.propagate(t)
         self.estimate = est
-        self._update_mode(t, est)
-        ms = self.mode_state
-        mode = ms.mode
+        # a quiet tick of eqs. 7-8 on the estimate leaves its surge look to its law's
+        # compiled call (ModeLadder._update_mode; ControlLaws._follow runs it, _look)
+        look = self._update_mode(t, est)
         # whether this tick's thrust is sent: judged once, before the law (which changes
         # neither the mode nor the arm), so that the law's compiled call can take the tick
-        # into the tuning journal as it is sent (_follow; it then sets _journal_taken)
-        thrust_on = False if (not (ms.operator_armed and link.armed) or mode == DISARMED or (
-            mode == FAILSAFE and ms.failsafe.keep_clear != "hold")) else True
-        self._journal_t, self._thrust_on, self._journal_taken = t, thrust_on, False
+        # into the tuning journal as it is sent (_follow; it then sets _journal_t NaN); judged
+        # again by the law when a look it ran had news the ladder walked on (_thrust_on)
+        self._journal_t, self._thrust_on, self._look = t, self._thrust_is_on(), look
         try:
             tau = self._control(est)
+            taken = self._journal_t != self._journal_t   # (NaN: the law took the tick)
         finally:   # (only within the tick's law, also when it raises)
-            self._journal_t = _NAN
-        taken = self._journal_taken
-        if not thrust_on:
-            tau, tau_f = np.zeros(4), _ZERO4  # disarmed (or a zero-thrust failsafe): zero thrust
-        else:
-            tau_f = tau.tolist()   # (the floats the tick record takes too)
-            if not (_isfinite(tau_f[0]) and _isfinite(tau_f[1]) and _isfinite(tau_f[2])
-                    and _isfinite(tau_f[3])):
+            self._journal_t, self._look = _NAN, None
+        thrust_on = self._thrust_on
+        # (the floats the tick record takes too)
+        tau_f = tau.tolist() if thrust_on else _ZERO4
+        if not _thrust_sent(tau_f, thrust_on):   # (core.control.thrust_sent, as Python)
+            if thrust_on:
                 self._alert("alarm", f"non-finite thrust {tau_f} replaced by zero")
-                tau, tau_f = np.zeros(4), _ZERO4
+            # disarmed, a zero-thrust failsafe or a non-finite thrust: zero thrust
+            tau, tau_f = np.zeros(4), _ZERO4
         self.tau = tau
         try:
             link.send_tau(tau)
@@ -316,10 +320,11 @@ class Engine(ModeLadder, ControlLaws, Perception, LostWall, Evasion, Ident, Watc
             # a scanning sonar: its beams, sweeps and next sector; not once the sonar is known
             # to be an imaging one (frames fixed, no beam ever: Scanning._scan_tick)
             self._scan_tick(t, beams)
-        self._saturation_alert(t)
+        if self.saturated is not _UNSATURATED or self._sat_since is not None:
+            self._saturation_alert(t)   # (else nothing for it to do: no axis clipped, none was)
         fo = self.follower
-        back = self.tuning.on_tick(t, ms.mode, fo.setpoint, fo.gains, self.errors, tau,
-                                   self.saturated, self.fixes_rejected, taken)
+        back = self.tuning.on_tick(t, self.mode_state.mode, fo.setpoint, fo.gains, self.errors,
+                                   tau, self.saturated, self.fixes_rejected, taken)
         if back is not None:  # a step test's return: a set command, recorded as any other
             self.command(back)
         comp = _perf_counter() - c0
@@ -339,11 +344,13 @@ class Engine(ModeLadder, ControlLaws, Perception, LostWall, Evasion, Ident, Watc
             self._report(self._report_to, t)
         return tau
 
-    @property
-    def _samples_tick(self) -> dict[str, int]:
-        """The last tick's samples by device (``SAMPLE_DEVICES``): the tick record's
-        ``samples``."""
-        return dict(zip(SAMPLE_DEVICES, self._tick_samples))
+    def _thrust_is_on(self) -> bool:
+        """Whether this tick's thrust is sent: the core armed (its operator and the link),
+        a mode that flies (not DISARMED, nor a FAILSAFE but the lost-wall "hold")."""
+        ms = self.mode_state
+        mode = ms.mode
+        return False if (not (ms.operator_armed and self.link.armed) or mode == DISARMED or (
+            mode == FAILSAFE and ms.failsafe.keep_clear != "hold")) else True
 
     def note_overrun(self) -> None:
         """Called by a real-time driver that missed a deadline."""

@@ -43,7 +43,7 @@ class ControlLaws:
         # the along-wall speed this tick steers to, m/s (what a run is scored against): ydot_d,
         # 0 in TOO NEAR and station keeping, WALL END's; None when nothing is held
         self.ydot_d_in_force = None
-        return getattr(self, self.control_laws[self.mode])(est)
+        return getattr(self, self.control_laws[self.mode_state.mode])(est)
 
     def _law_search(self, est: Estimate) -> np.ndarray:
         """SEARCHING: station keeping (:meth:`_station_keep`) holding the point where it
@@ -108,17 +108,37 @@ class ControlLaws:
         call (:func:`core.control.control_tick`), with the thrust as the tick sends it
         (``_thrust_on``; zero when it is not finite), while the setpoint and gains in force
         are the ones the journal holds (:attr:`core.tuning.TuningJournal.law_segment`);
-        ``_journal_taken`` is then set (and ``_journal_t`` NaN: once a tick), and the
-        journal's ``on_tick`` takes the rest of the tick."""
+        ``_journal_t`` is then NaN (once a tick: the engine's tick reads so that the law
+        took it), and the journal's ``on_tick`` takes the rest of the tick.
+
+        A quiet tick's surge look left to the law (``_look``: ``ModeLadder._update_mode``
+        leaves it so in SERVOING and CORNER; the arguments of the monitor's compiled step,
+        ``Evasion._surge_look``) runs first, in the law's own compiled call
+        (:func:`core.control.looked_control_tick`). When the monitor has something to say,
+        no law runs there: its news (``Evasion._surge_news``) is walked on as the ladder
+        walks on a look's news, the tick's thrust judged again (``_thrust_on``), and the
+        thrust is the law of the mode the ladder left (:meth:`_control`)."""
         f = self.follower
-        sp, seg, t = f.setpoint, None, self._journal_t
+        sp, seg, t, look = f.setpoint, None, self._journal_t, self._look
+        if look is not None:
+            self._look = None   # (once: this call runs it)
         if x_d is None and t == t:   # (t NaN: not within a tick, or taken)
             ls = self.tuning.law_segment
             if ls[0] is sp and ls[1] is f.gains:
-                seg, self._journal_t, self._journal_taken = ls[2], _NAN, True
-        tau, self.tau_raw, self.saturated, _, _, e_x, e_psi, e_z, e_ydot, self.tau_i = f.tick(
-            est.x, est.psi, est.z, est.phi, est.theta, est.u, est.v, est.w, est.r,
-            self.config.period_s, x_d, z_d, ydot_d, seg, t, self._thrust_on, True)
+                seg = ls[2]
+        out = f.tick(est.x, est.psi, est.z, est.phi, est.theta, est.u, est.v, est.w, est.r,
+                     self.config.period_s, x_d, z_d, ydot_d, seg, t, self._thrust_on, True,
+                     look)
+        if type(out) is int:   # the look's news, judged before any law
+            news = self._surge_news(out, look)
+            if news is not None:   # (as ModeLadder._update_mode on a tick look's news)
+                self._calm = None
+                self._walk_tick(self.t, est, None, {"watch_surge": news})
+                self._thrust_on = self._thrust_is_on()
+            return self._control(est)
+        if seg is not None:
+            self._journal_t = _NAN   # (the law took the tick into the journal)
+        tau, self.tau_raw, self.saturated, _, _, e_x, e_psi, e_z, e_ydot, self.tau_i = out
         self.ydot_d_in_force = sp.ydot_d if ydot_d is None else float(ydot_d)
         self.errors = {"e_x": e_x if x_d is None else float(est.x - sp.x_d),   # (x - x_d)
                        "e_psi_deg": math.degrees(e_psi), "e_z": e_z, "e_ydot": e_ydot}

@@ -97,11 +97,11 @@ NOT_STATE: dict[str, dict[str, tuple[str, str]]] = {
         "_report_to": (CONFIG, "wiring: that link's report method, or None"),
         "_report_error": (EPHEMERAL, "the last failure of the link's report (display)"),
         "_journal_t": (EPHEMERAL, "within a tick only: its time for the law to take it into "
-                                  "the tuning journal (NaN between ticks)"),
+                                  "the tuning journal (NaN between ticks, and once the law "
+                                  "took it)"),
+        "_look": (EPHEMERAL, "within a tick only: a quiet tick's surge look left to its law"),
         "_thrust_on": (EPHEMERAL, "within a tick only: whether its thrust is sent, judged "
                                   "before its law"),
-        "_journal_taken": (EPHEMERAL, "within a tick only: its law took it into the tuning "
-                                      "journal"),
     },
     "follower": {
         "lever_arm": (CONFIG, "EngineConfig.lever_arm"),
@@ -116,6 +116,16 @@ NOT_STATE: dict[str, dict[str, tuple[str, str]]] = {
     },
     "fusion": {
         "lever_arm": (CONFIG, "EngineConfig.lever_arm"),
+        "_st": (DERIVED, "the estimator's array: the last tick's estimate (built by propagate "
+                         "again), the latest samples' floats and the last fix (the state's "
+                         "_dvl ... _fix_var, read from it) and the history's place in _ring"),
+        "_stv": (DERIVED, "_st as a memoryview (the intake's stores)"),
+        "_est_v": (DERIVED, "a view of _st: the last tick's estimate"),
+        "_ring": (DERIVED, "the tick history's ring (the state's _ticks, made from it)"),
+        "_dvl_s": (DERIVED, "the state's _dvl (its property's)"),
+        "_gyro_s": (DERIVED, "the state's _gyro (its property's)"),
+        "_att_s": (DERIVED, "the state's _att (its property's)"),
+        "_depth_s": (DERIVED, "the state's _depth (its property's)"),
     },
     "detector": {
         "_compare_fits": (CONFIG, "whether the alternative fits run: display only"),
@@ -146,8 +156,6 @@ NOT_STATE: dict[str, dict[str, tuple[str, str]]] = {
         "_record": (CONFIG, "wiring: the engine's recorder"),
         "_objs": (DERIVED, "the setpoint and gains last seen, by identity: compared by value "
                            "when they differ"),
-        "law_segment": (DERIVED, "_objs and the open segment's figures, for the control law's "
-                                 "compiled call to take a tick into (None after a restore)"),
     },
 }
 
