@@ -208,7 +208,8 @@ class FaultInjector:
         self.budget = budget or CommandBudget()
         self._gyro_stream = Dsp3000Stream()
         self._thr_state: dict[int, Any] = {}
-        self._surge_on: set[int] = set()
+        #: the current surges on at the last step (the current is set again only when they change)
+        self._surge_on: tuple = ()
         self._rearm: dict[int, int] = {}
         self._buckets = _TokenBuckets(self.budget.rate_hz, self.budget.burst)
         self._queues: dict[int, deque[bytes]] = {}
@@ -227,7 +228,6 @@ class FaultInjector:
         #: kind -> (lo, hi, the faults of that kind on): the same for every t in [lo, hi)
         self._on_at: dict[str, tuple[float, float, tuple[Fault, ...]]] = {}
         self._thr_seen: tuple | None = None      # before_step's last thruster faults on
-        self._surge_seen: tuple | None = None    # ... and current surges on
         #: (index, fault, first re-arm time, end of the operator's tries) of the re-arming faults
         self._rearms = tuple((i, f, f.end_s + f.rearm_after_s, f.end_s + f.rearm_after_s + REARM_TRIES * 1.0)
                              for i, f in enumerate(self.faults) if f.rearm_after_s is not None)
@@ -409,18 +409,17 @@ class FaultInjector:
                     held = self._thr_state.setdefault(i, float(sim.thrust_target[ax]))
                     stuck[ax], value[ax] = True, held
             sim.set_thruster_fault(gain, stuck, value) if thr else sim.set_thruster_fault()
+        # the current set again only when the surges on change: _on's tuple is the same object
+        # through a span, and an equal one (the same faults, in the faults' order) in the next
         surge = self._on("current_surge", t)
-        if surge is self._surge_seen:
+        if surge == self._surge_on:
             return
-        self._surge_seen = surge
-        key = {id(f) for f in surge}
-        if key != self._surge_on:
-            self._surge_on = key
-            c = sim.world.current.velocity_ned().copy()
-            for f in surge:
-                a = math.radians(f.params["direction_deg"])
-                c += f.params["speed_mps"] * np.array([math.cos(a), math.sin(a), 0.0])
-            sim.set_current(c if surge else None)
+        self._surge_on = surge
+        c = sim.world.current.velocity_ned().copy()
+        for f in surge:
+            a = math.radians(f.params["direction_deg"])
+            c += f.params["speed_mps"] * np.array([math.cos(a), math.sin(a), 0.0])
+        sim.set_current(c if surge else None)
 
     # ------------------------------------------------------------------ command path
     def on_tick(self, engine: Any, t: float) -> None:
