@@ -13,9 +13,11 @@ set on the simulator before each ``advance`` (so they change on control-period b
 from __future__ import annotations
 
 import math
-from bisect import bisect_right
+from itertools import chain as _chain, repeat as _repeat
+from operator import attrgetter
 
 import numpy as np
+from numba import njit
 
 from core.messages import (AttitudeSample, DepthSample, DvlSample, GyroSample, LinkHealth,
                            SonarBeam, SonarDetection, SonarFrame, slot_maker)
@@ -30,9 +32,124 @@ STALE_S = {"dvl": 1.0, "gyro": 0.2, "attitude": 0.5, "depth": 1.0, "sonar": 2.0,
 #: ``LinkHealth(name, rate_hz, age_s, decode_errors, stale, connected, detail)``, all seven
 #: positional, in half the time (:meth:`SimLink.health` makes six a call)
 _link_health = slot_maker(LinkHealth)
+#: the devices :meth:`SimLink.health` reports, in its order: a row each of the link's times
+DEVICES = tuple(STALE_S)
+#: the commands' row: the last (count_times_nb judges that row's times as commands)
+_THRUSTERS = len(DEVICES) - 1
+assert DEVICES[_THRUSTERS] == "thrusters"
+
+
+class _DeviceIndex(dict):
+    """A sample's type -> its device's row in :data:`DEVICES`; -1 for a type of no device."""
+
+    def __missing__(self, key):
+        return -1
+
+
+_DEVICE_INDEX = _DeviceIndex({T: DEVICES.index(name) for T, name in DEVICE_OF.items()})
+_get_t = attrgetter("t")
+#: each device's room for times at first (grown as needed: :meth:`SimLink._grow`)
+_TIMES_CAP = 512
 #: batches of samples (or commands) left for :meth:`SimLink.health` to count before they are
 #: counted anyway (a link whose health nobody asks keeps no more than this)
 _UNCOUNTED_MAX = 1000
+
+
+@njit(cache=True, error_model="numpy")
+def count_times_nb(t, dev, times, rows, newest, measure, cutoff, now, span, rate_age):
+    """Each device's new times appended to its row, its newest time and order judged, and
+    (``measure``) the times that left the window cut and each device's rate and age
+    (compiled; :meth:`SimLink.health`'s figures, plain float arithmetic).
+
+    A sensor's newest time is taken where ``not t <= newest`` (a NaN too: after a NaN the next
+    time is taken whatever it is); a NaN time, or one older than the newest, marks its device
+    out of order. A command's newest is the last one sent, out of order if before the one
+    before. The window's old times are cut from the front while ``<= cutoff`` (a sorted row:
+    every such time, as a bisection would; an out-of-order one: up to the first later time).
+    The rate is ``(n - 1) / (t_last - t_first)`` of the row's n times when ``n >= 2`` and they
+    span a time (periodic devices: exact), else ``n / span`` (0 when ``span`` is 0); the age
+    ``max(0, now - newest)``, infinite before any time.
+
+    Parameters
+    ----------
+    t : ndarray (k,), float64
+        The times to count, s, in arrival order.
+    dev : ndarray (k,), intp
+        Each time's device (its row in :data:`DEVICES`); -1: skipped.
+    times : ndarray (D, cap), float64
+        The devices' times: row d's are ``times[d, lo:hi]``. The caller leaves room for every
+        time held and new (a full row is moved to its front).
+    rows : ndarray (D, 4), int64
+        Each device's lo, hi, a newest time taken (0/1), out of order (0/1); updated.
+    newest : ndarray (D,), float64
+        Each device's newest time, s; updated.
+    measure : bool
+        Cut the window and write ``rate_age``; else only count.
+    cutoff, now, span : float
+        ``now - window_s``, the link's time and ``min(window_s, now)`` (0 if now <= 0), s.
+    rate_age : ndarray (2, D), float64
+        Written: each device's rate (Hz) and age (s).
+
+    Returns
+    -------
+    int
+        The times the rows hold.
+    """
+    cap = times.shape[1]
+    thr = rows.shape[0] - 1             # (the commands': the last row, _THRUSTERS)
+    for i in range(t.shape[0]):
+        d = dev[i]
+        if d < 0:
+            continue
+        x = t[i]
+        hi = rows[d, 1]
+        if hi == cap:                   # the row moved to its front
+            lo = rows[d, 0]
+            for j in range(hi - lo):
+                times[d, j] = times[d, lo + j]
+            hi -= lo
+            rows[d, 0] = 0
+        times[d, hi] = x
+        rows[d, 1] = hi + 1
+        y = newest[d]
+        if d == thr:
+            if not y <= x:
+                rows[d, 3] = 1
+            newest[d] = x
+            rows[d, 2] = 1
+        elif x > y:                     # (the common case: later than the newest)
+            newest[d] = x
+        elif not x == y:                # NaN, after a NaN, or older than the newest
+            if not x <= y:
+                newest[d] = x
+                if x != x:
+                    rows[d, 3] = 1
+            else:
+                rows[d, 3] = 1
+    held = 0
+    for d in range(rows.shape[0]):
+        if not newest[d] == -np.inf:    # (a newest ever taken, NaN too)
+            rows[d, 2] = 1
+        lo = rows[d, 0]
+        hi = rows[d, 1]
+        if measure:
+            while lo < hi and times[d, lo] <= cutoff:
+                lo += 1
+            rows[d, 0] = lo
+            n = hi - lo
+            if n >= 2 and times[d, hi - 1] > times[d, lo]:
+                rate_age[0, d] = (n - 1) / (times[d, hi - 1] - times[d, lo])
+            elif span > 0:
+                rate_age[0, d] = n / span
+            else:
+                rate_age[0, d] = 0.0
+            if rows[d, 2] == 0:
+                rate_age[1, d] = np.inf
+            else:
+                a = now - newest[d]
+                rate_age[1, d] = a if a > 0.0 else 0.0
+        held += hi - lo
+    return held
 
 
 class SimLink:
@@ -63,19 +180,21 @@ class SimLink:
                 raise ValueError(f"stale_s: unknown device {k!r}")
             self.stale_s[k] = float(v)
         self._queue: list = []
-        #: each device's sample times in arrival order, the window's oldest first
-        self._times: dict[str, list[float]] = {name: [] for name in STALE_S}
-        #: each device's cell for :meth:`_count`: [its times' append, its name, its newest]
-        self._cells = {name: [self._times[name].append, name, -math.inf]
-                       for name in set(DEVICE_OF.values())}
-        self._cell_of = {T: self._cells[name] for T, name in DEVICE_OF.items()}
-        #: the devices whose times ever arrived out of order (or NaN): the others' lists are
-        #: sorted, so :meth:`health` cuts the times that left the window at a bisection
-        self._unsorted: set[str] = set()
-        self._last: dict[str, float] = {}
+        #: each device's sample times (a row of :data:`DEVICES`' order), the window's oldest
+        #: first: row d's times are ``_times_buf[d, lo:hi]``, (lo, hi) = ``_rows[d, 0:2]``
+        self._times_buf = np.empty((len(DEVICES), _TIMES_CAP))
+        #: each device's (lo, hi, a newest time taken (0/1), its times ever out of order or
+        #: NaN (0/1)): the times that left the window are cut from the front
+        self._rows = np.zeros((len(DEVICES), 4), dtype=np.int64)
+        #: each device's newest sample time (the commands': the last), -inf before any
+        self._newest = np.full(len(DEVICES), -math.inf)
+        #: the kernel's answer: each device's rate (row 0, Hz) and age (row 1, s)
+        self._rate_age = np.empty((2, len(DEVICES)))
+        #: the times the rows hold (an upper bound, the kernel's count after each call)
+        self._held = 0
         #: the batches of samples (and the commands' times) since :meth:`health` last counted
         #: them: only health reads the rates and ages, so a sample is counted there, not on
-        #: its way in (at most :data:`_UNCOUNTED_MAX` batches are left waiting)
+        #: its way in, in one compiled pass (at most :data:`_UNCOUNTED_MAX` batches left waiting)
         self._uncounted: list[list] = []
         self._tau_times: list[float] = []
         #: the last ``advance`` step validated: (dt, its whole number of physics ticks)
@@ -126,45 +245,47 @@ class SimLink:
         if len(uncounted) >= _UNCOUNTED_MAX:
             self._count()
 
-    def _count(self) -> None:
-        """Each device's sample times and newest time from the batches not yet counted (what
-        :meth:`health` reads), and the commands' times.
+    def _count(self, now: float = math.nan, window_s: float = math.nan) -> None:
+        """Each device's sample times and newest time from the samples not yet counted, and
+        the commands' times, in one compiled pass (:func:`count_times_nb`); given ``now``,
+        also each device's rate and age over ``window_s`` into ``_rate_age`` (:meth:`health`).
+        A sample's device is its type's (:data:`DEVICE_OF`; a type of no device is skipped)."""
+        uncounted, tau_times = self._uncounted, self._tau_times
+        items = list(_chain(*uncounted)) if len(uncounted) != 1 else uncounted[0]
+        n, m = len(items), len(tau_times)
+        dev = np.fromiter(_chain(map(_DEVICE_INDEX.__getitem__, map(type, items)),
+                                 _repeat(_THRUSTERS, m)), np.intp, n + m)
+        try:
+            t = np.fromiter(_chain(map(_get_t, items), tau_times), float, n + m)
+        except AttributeError:          # (an object of no device, without a time: skipped)
+            t = np.fromiter(_chain([getattr(s, "t", math.nan) for s in items], tau_times),
+                            float, n + m)
+        self._uncounted, self._tau_times = [], []
+        if self._held + n + m > self._times_buf.shape[1]:   # room for every time held and new
+            self._grow(self._held + n + m)
+        if now == now:
+            span = min(window_s, now) if now > 0 else 0.0
+            self._held = count_times_nb(t, dev, self._times_buf, self._rows, self._newest,
+                                        True, now - window_s, now, span, self._rate_age)
+        else:
+            self._held = count_times_nb(t, dev, self._times_buf, self._rows, self._newest,
+                                        False, 0.0, 0.0, 0.0, self._rate_age)
 
-        One pass over the samples: a sample's type names its device's cell (the times' append,
-        the name, the newest time so far), the time is appended, and the newest taken where
-        ``not t <= newest``; a NaN, or a time before the newest, marks the device unsorted."""
-        last, unsorted = self._last, self._unsorted
-        cells = self._cells
-        for c in cells.values():
-            c[2] = last.get(c[1], -math.inf)
-        cell_of = self._cell_of.get
-        for batch in self._uncounted:
-            for s in batch:
-                c = cell_of(type(s))
-                if c is not None:
-                    t = s.t
-                    c[0](t)
-                    if t > c[2]:                # (the common case: later than the newest)
-                        c[2] = t
-                    elif not t == c[2]:         # NaN, after a NaN, or older than the newest
-                        if not t <= c[2]:
-                            c[2] = t
-                            if t != t:
-                                unsorted.add(c[1])
-                        else:                   # older than the newest: out of order
-                            unsorted.add(c[1])
-        for c in cells.values():
-            if not c[2] == -math.inf or c[1] in last:   # (a newest ever taken, NaN too)
-                last[c[1]] = c[2]
-        self._uncounted = []
-        times, tau_times = self._times, self._tau_times
-        if tau_times:
-            prev = last.get("thrusters", -math.inf)
-            if not (prev <= tau_times[0] and tau_times == sorted(tau_times)):
-                unsorted.add("thrusters")       # (the simulator's clock never goes back)
-            times["thrusters"] += tau_times
-            last["thrusters"] = tau_times[-1]
-            self._tau_times = []
+    def _grow(self, need: int) -> None:
+        """The times' rows widened to hold at least ``need`` times each, every row's times
+        moved to its front."""
+        buf, rows = self._times_buf, self._rows
+        new = np.empty((buf.shape[0], max(2 * buf.shape[1], need)))
+        for d in range(buf.shape[0]):
+            lo, hi = int(rows[d, 0]), int(rows[d, 1])
+            new[d, 0:hi - lo] = buf[d, lo:hi]
+            rows[d, 0], rows[d, 1] = 0, hi - lo
+        self._times_buf = new
+
+    @property
+    def _unsorted(self) -> set[str]:
+        """The devices whose times ever arrived out of order (or NaN)."""
+        return {name for name, f in zip(DEVICES, self._rows[:, 3].tolist()) if f}
 
     # ---------------------------------------------------------------- Link protocol
     def poll(self) -> list:
@@ -225,39 +346,22 @@ class SimLink:
         """Per device: rate over the last ``window_s`` (by measurement time), age of the
         newest sample, stale flag; plus "thrusters" (rate and age of commands)."""
         self._collect()
-        self._count()
         now = self.sim.t
-        window_s = self.window_s
-        span = min(window_s, now) if now > 0 else 0.0
-        cutoff = now - window_s
-        last_of, stale_s, faults, closed = self._last, self.stale_s, self.faults, self._closed
-        unsorted = self._unsorted
+        self._count(now, self.window_s)
+        rates, ages = self._rate_age.tolist()
+        stale_s, faults, closed = self.stale_s, self.faults, self._closed
         detail = "closed" if closed else ""
         out = {}
-        for name, times in self._times.items():
-            if times and times[0] <= cutoff:    # the times that left the window
-                if name in unsorted:
-                    k = 1
-                    while k < len(times) and times[k] <= cutoff:
-                        k += 1
-                else:
-                    k = bisect_right(times, cutoff)
-                del times[:k]
-            n = len(times)
-            if n >= 2 and times[-1] > times[0]:
-                rate = (n - 1) / (times[-1] - times[0])  # periodic devices: exact
-            else:
-                rate = n / span if span > 0 else 0.0
-            last = last_of.get(name)
-            age = math.inf if last is None else max(0.0, now - last)
-            if faults is None:
+        if faults is None:
+            for name, rate, age in zip(DEVICES, rates, ages):
                 out[name] = _link_health(name, rate, age, 0, age > stale_s[name], not closed, detail)
-            else:
-                unplugged = faults.disconnected(name, now)
-                out[name] = _link_health(
-                    name, rate, age, faults.stats["decode_errors"] if name == "gyro" else 0,
-                    age > stale_s[name], not (closed or unplugged),
-                    detail or ("unplugged" if unplugged else ""))
+            return out
+        for name, rate, age in zip(DEVICES, rates, ages):
+            unplugged = faults.disconnected(name, now)
+            out[name] = _link_health(
+                name, rate, age, faults.stats["decode_errors"] if name == "gyro" else 0,
+                age > stale_s[name], not (closed or unplugged),
+                detail or ("unplugged" if unplugged else ""))
         return out
 
     def close(self) -> None:

@@ -158,6 +158,52 @@ def test_link_health_after_nan_infinite_and_late_samples_in_one_batch_is_the_ref
     assert {"gyro", "depth"} <= link._unsorted
 
 
+
+class _NoDevice:
+    """A message of no device the link counts, with a time and without one."""
+
+    def __init__(self, t=None):
+        if t is not None:
+            self.t = t
+
+
+def test_link_health_after_16_s_unasked_then_every_few_ticks_is_the_reference_with_messages_of_no_device():
+    """Health first asked after 16 s (1600 gyro samples and 800 commands: more than a device's
+    first room for times, so the rows grow), then every third tick for 34 s (the rows moved to
+    their front as they fill), through messages of no device (one without a time) and a batch
+    of late gyro times: every rate and age the one sample at a time reference's, the messages
+    of no device counted nowhere and handed to the core as they came."""
+    sim, link, _ = build(parse_scenario(PAPER_WAVES, "t", "t.toml"), 4)
+    sim.arm()
+    ref = _DequeHealth(link.window_s)
+    tau = np.array([15.0, 0.0, 2.0, 0.0])
+    odd = [_NoDevice(1.0), _NoDevice()]
+    moved = set()               # the devices whose times were moved to their row's front
+    for k in range(2500):
+        if k in (700, 1600, 2200):
+            sim._out.extend(odd)
+        if k == 1800:
+            sim._out.extend(GyroSample(sim.t - 0.9 + 0.02 * i, 0.0) for i in range(30))
+        link.advance(0.02)
+        link.send_tau(tau)
+        ref.add("thrusters", sim.t)
+        got = link.poll()
+        if k in (700, 1600, 2200):
+            assert [s for s in got if type(s) is _NoDevice] == odd
+        for s in got:
+            if type(s) is not _NoDevice:
+                ref.add(DEVICE_OF[type(s)], s.t)
+        if k >= 800 and k % 3 == 0:
+            hi = link._rows[:, 1].tolist()
+            h = link.health()
+            moved |= {d for d, (a, b) in enumerate(zip(hi, link._rows[:, 1].tolist())) if b < a}
+            want = ref.rows(sim.t)
+            assert set(h) == set(want)
+            for name, (rate, age) in want.items():
+                assert (h[name].rate_hz, h[name].age_s) == (rate, age), (k, name)
+    assert link._times_buf.shape[1] > 512 and 1 in moved and link._unsorted == {"gyro"}
+
+
 def test_hull_contact_is_only_found_within_the_hulls_reach_of_an_obstacle():
     """Where the simulator skips the contact test (CO further than the hull's reach from
     every wall's face plane and post) hull_contact finds nothing, on 8000 random poses
