@@ -348,6 +348,8 @@ def _run(scenario: Any, seed: int | None, duration: float | None, record: str | 
             a = eng.command({"op": "set", "values": dict(item.values)})
             if not a.get("ok"):
                 raise RuntimeError(f"schedule at {item.t_s} s rejected: {a.get('error')}")
+        if k >= n and cur[0] < cur[1]:   # past the series' rows: the block's rows scored first
+            flush_rows(n)
         b, j = cur
         if j == ROW_BLOCK + POSES:       # (past the series' rows: nothing left to score)
             keep_poses()
@@ -388,11 +390,7 @@ def _run(scenario: Any, seed: int | None, duration: float | None, record: str | 
                 ident_ticks.append((t, mode == "IDENT", st.get("axis") if st else None,
                                     eng.errors.get("e_z") is not None, *tau, *x_now[[6, 7, 8, 11]],
                                     *x_now[[2, 3, 4]], *x_now[[0, 1, 2, 5]], sp.z_d))
-        else:   # a tick past the series' rows: its clearance still counts
-            if b < j - 1:                # (the block's rows scored first; this tick is none of them)
-                cur[1] = j - 1
-                flush_rows(n)
-                cur[1] = j
+        else:   # a tick past the series' rows (none of the block's): its clearance still counts
             cur[0] = j
             eta_now = x_now[0:6]
             _, _, _, _, p = true_wall_state_and_sonar(eta_now, x_now[6:12], wall_of(eta_now))
