@@ -260,12 +260,17 @@ def _run(scenario: Any, seed: int | None, duration: float | None, record: str | 
     frames_seen = engine.frame_id
     seconds = {"lines": 0, "false": 0, "examples": []}  # second lines reported, judged on the truth
 
-    def pose_at(t_capture: float) -> np.ndarray:
-        """The true pose eta (6,) of the tick nearest ``t_capture`` s among the last
-        :data:`POSES` (the first of equally near)."""
+    def pose_row(t_capture: float) -> int:
+        """The ring's row of the tick nearest ``t_capture`` s among the last :data:`POSES`
+        (the first of equally near)."""
         j = cur[1]
         lo = max(0, j - POSES)
-        return ring[lo + int(np.argmin(np.abs(ring_t[lo:j] - t_capture))), 0:6].copy()
+        return lo + int(np.argmin(np.abs(ring_t[lo:j] - t_capture)))
+
+    def pose_at(t_capture: float) -> np.ndarray:
+        """The true pose eta (6,) of the tick nearest ``t_capture`` s among the last
+        :data:`POSES` (:func:`pose_row`'s)."""
+        return ring[pose_row(t_capture), 0:6].copy()
 
     def check_second_lines(eng: Any) -> None:
         """Count the frame's further lines and those that are no wall of the world."""
@@ -286,12 +291,12 @@ def _run(scenario: Any, seed: int | None, duration: float | None, record: str | 
         fix = eng.last_fix
         if fix is None or not cur[1]:
             return
-        eta = pose_at(fix.t)
+        r = pose_row(fix.t)
         best = None
-        # each wall's true distance from the pose (true_wall_state's, every wall in one call)
-        dist = wall_states(np.concatenate([eta, np.zeros(3)]).reshape(1, 9), faces,
-                           LEVER_ARM)[0][0].tolist()
-        psi = float(eta[5])
+        # each wall's true distance from the pose (true_wall_state's, every wall in one call,
+        # on the ring's own row: the distances are the pose's alone)
+        dist = wall_states(ring[r:r + 1], faces, LEVER_ARM)[0][0].tolist()
+        psi = float(ring[r, 5])
         for i in range(len(walls)):
             tx, tpsi = dist[i], wrap(psi - normals_f[i])
             if tx <= 0.0:
