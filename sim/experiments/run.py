@@ -232,19 +232,22 @@ def _run(scenario: Any, seed: int | None, duration: float | None, record: str | 
             raise RuntimeError(f"the identification manoeuvre was refused: {ack.get('error')}")
     n = int(round(dur * cfg.control_rate_hz))
     rows = np.empty((n, len(CSV_COLUMNS) - 1))
-    # each tick's engine values (ENGINE_COLUMNS, est.psi in rad, one after another in
-    # ``block``) and its simulator state (eta, nu: the ring below) are moved into ``rows`` and
-    # scored on the truth a block of ticks at a time (flush_rows: one compiled call a block,
-    # not one a tick)
+    # each tick's record, one after another in ``block`` (plain floats, list extends): its
+    # engine values (ENGINE_COLUMNS, est.psi in rad) and its simulator state (eta, nu).
+    # settle_records() moves the records into numpy at once (the engine values into ``rows``,
+    # the states and times into the ring below); they are scored on the truth a block of
+    # ticks at a time (flush_rows: one compiled call a block, not one a tick)
     block: list[float] = []
     n_engine = len(ENGINE_COLUMNS)
-    # each tick's state (eta, nu) and time, written in place into a ring of the block's ticks
-    # and the POSES before them: ring[b:j] the block's states (scored by flush_rows), ring[j -
-    # POSES:j] the recent poses (pose_at); once the block is scored (or, past the series'
-    # rows, the ring is full) the last POSES rows are moved to the front (keep_poses)
+    width = n_engine + 12       # a tick's record: the engine values, then the state
+    # the ticks' states (eta, nu) and times in a ring of the block's ticks and the POSES before
+    # them: ring[b:j] the block's states (scored by flush_rows), ring[j - POSES:j] the recent
+    # poses (pose_row); once the block is scored (or, past the series' rows, the ring is
+    # full) the last POSES rows are moved to the front (keep_poses). cur: [b, j, the next
+    # series row settle_records() fills, the series row the block starts at]
     ring = np.empty((ROW_BLOCK + POSES, 12))
     ring_t = np.empty(ROW_BLOCK + POSES)
-    cur = [0, 0]                # [b, j]: the block's first row, the next row to write
+    cur = [0, 0, 0, 0]
     x_live = simulator.state_view   # the simulator's state, read in place (no copy a tick)
     faces = np.array([wall_face(w) for w in walls]).reshape(-1, 4)
     normals = np.array([math.radians(w.normal_deg) for w in walls])
@@ -260,25 +263,30 @@ def _run(scenario: Any, seed: int | None, duration: float | None, record: str | 
     frames_seen = engine.frame_id
     seconds = {"lines": 0, "false": 0, "examples": []}  # second lines reported, judged on the truth
 
-    def pose_row(t_capture: float) -> int:
-        """The ring's row of the tick nearest ``t_capture`` s among the last :data:`POSES`
-        (the first of equally near)."""
-        j = cur[1]
+    # the fix checks, each judged when its tick's block is settled (a block's at once, from
+    # the ring: check_fixes): (the check, the fix, the ring's row count at its tick)
+    fix_checks: list[tuple] = []
+
+    def pose_row(t_capture: float, j: int) -> int:
+        """The ring's row of the tick nearest ``t_capture`` s among the :data:`POSES` before
+        row ``j`` (the ticks before a check's own, its own included; the first of equally
+        near)."""
         lo = max(0, j - POSES)
         return lo + int(np.argmin(np.abs(ring_t[lo:j] - t_capture)))
 
-    def pose_at(t_capture: float) -> np.ndarray:
-        """The true pose eta (6,) of the tick nearest ``t_capture`` s among the last
-        :data:`POSES` (:func:`pose_row`'s)."""
-        return ring[pose_row(t_capture), 0:6].copy()
+    def check_fixes() -> None:
+        """The fix checks of the ticks settled, in their order (:func:`check_fix`,
+        :func:`check_second_lines`)."""
+        for check, fix, j in fix_checks:
+            check(fix, j)
+        fix_checks.clear()
 
-    def check_second_lines(eng: Any) -> None:
+    def check_second_lines(fix: Any, j: int) -> None:
         """Count the frame's further lines and those that are no wall of the world."""
-        fix = eng.last_fix
-        if fix is None or not fix.others or not cur[1]:
+        if fix is None or not fix.others:
             return
         seconds["lines"] += len(fix.others)
-        bad = false_second_lines(fix, pose_at(fix.t), world)
+        bad = false_second_lines(fix, ring[pose_row(fix.t, j), 0:6].copy(), world)
         seconds["false"] += len(bad)
         for ln in bad[:max(0, 10 - len(seconds["examples"]))]:
             seconds["examples"].append({"t": fix.t, "x_m": ln.x, "angle_deg": math.degrees(ln.angle),
@@ -287,11 +295,11 @@ def _run(scenario: Any, seed: int | None, duration: float | None, record: str | 
                                             *fix.points[ln.inlier_mask].T.astype(float))))
                                         if ln.inlier_mask.any() else None})  # fix fidelity: no points
 
-    def check_fix(eng: Any) -> None:
-        fix = eng.last_fix
-        if fix is None or not cur[1]:
+    def check_fix(fix: Any, j: int) -> None:
+        """The applied fix against the truth at its capture: the worst errors so far."""
+        if fix is None:
             return
-        r = pose_row(fix.t)
+        r = pose_row(fix.t, j)
         best = None
         # each wall's true distance from the pose (true_wall_state's, every wall in one call,
         # on the ring's own row: the distances are the pose's alone)
@@ -312,20 +320,32 @@ def _run(scenario: Any, seed: int | None, duration: float | None, record: str | 
     # an identification run: what each tick flew (scored by ident_figures, not on a wall)
     ident_ticks: list[tuple] | None = [] if sc.ident is not None else None
 
-    def flush_rows(end: int) -> None:
-        """The rows of the ticks since the last flush into ``rows``, ending before row ``end``:
-        their engine values, and their truth scored from their states (:func:`score_states`,
-        the ring's rows ``b:j``)."""
-        b, j = cur
-        m = j - b
+    def settle_records() -> None:
+        """The ticks' records since the last settle moved into numpy: their engine values into
+        ``rows`` (psi_est in degrees, math.degrees's bits), their states and times into the
+        ring's next rows."""
+        m = len(block) // width
         if m:
-            a = end - m
-            rows[a:end, ENGINE_COLUMNS] = np.fromiter(block, float, m * n_engine).reshape(m, n_engine)
-            rows[a:end, 5] = np.degrees(rows[a:end, 5])     # psi_est_deg (math.degrees's bits)
-            rows[a:end, TRUTH_COLUMNS], closest[0] = score_states(
-                ring[b:j], world, faces, normals, wall_index, closest[0])
+            j, r = cur[1], cur[2]
+            A = np.fromiter(block, float, m * width).reshape(m, width)
+            rows[r:r + m, ENGINE_COLUMNS] = A[:, 0:n_engine]
+            rows[r:r + m, 5] = np.degrees(rows[r:r + m, 5])
+            ring[j:j + m] = A[:, n_engine:]
+            ring_t[j:j + m] = A[:, 0]
             block.clear()
-            cur[0] = j
+            cur[1], cur[2] = j + m, r + m
+
+    def flush_rows() -> None:
+        """The ticks since the last flush settled, their fixes checked and their truth scored
+        from their states (:func:`score_states`, the ring's rows ``b:j``) into their ``rows``."""
+        settle_records()
+        if fix_checks:
+            check_fixes()
+        b, j, r, a = cur
+        if j > b:
+            rows[a:r, TRUTH_COLUMNS], closest[0] = score_states(
+                ring[b:j], world, faces, normals, wall_index, closest[0])
+        cur[0], cur[3] = j, r
 
     def keep_poses() -> None:
         """The ring's last :data:`POSES` rows (the recent poses) moved to its front, after its
@@ -353,28 +373,8 @@ def _run(scenario: Any, seed: int | None, duration: float | None, record: str | 
             a = eng.command({"op": "set", "values": dict(item.values)})
             if not a.get("ok"):
                 raise RuntimeError(f"schedule at {item.t_s} s rejected: {a.get('error')}")
-        if k >= n and cur[0] < cur[1]:   # past the series' rows: the block's rows scored first
-            flush_rows(n)
-        b, j = cur
-        if j == ROW_BLOCK + POSES:       # (past the series' rows: nothing left to score)
-            keep_poses()
-            b = j = POSES
-        x_now = ring[j]                  # this tick's row of the ring: the state (eta, nu)
-        x_now[:] = x_live
-        ring_t[j] = t
-        cur[1] = j = j + 1
-        if eng.fixes_accepted != fixes_seen:
-            fixes_seen = eng.fixes_accepted
-            check_fix(eng)
-        if eng.frame_id != frames_seen:
-            frames_seen = eng.frame_id
-            check_second_lines(eng)
         mode = eng.mode
-        if mode != mode_seen:
-            mode_seen = mode
-            mode_changes.append([round(t, 6), mode, eng.mode_reason])
-        tau = eng.tau.tolist()
-        if k < n:                        # (x_now: scored with the block, flush_rows)
+        if k < n:                        # the tick's record (scored with its block, flush_rows)
             est = eng.estimate
             sp = eng.follower.setpoint
             if sp is not sp_seen:
@@ -385,24 +385,43 @@ def _run(scenario: Any, seed: int | None, duration: float | None, record: str | 
             yd_force = eng.ydot_d_in_force
             put((t, est.x, x_d, est.psi, psi_d_deg, est.z, z_d, est.ydot, ydot_d,
                  ydot_d if yd_force is None else yd_force))
+            tau = eng.tau.tolist()
             put(tau)
-            if j - b == block_ticks:
-                flush_rows(k + 1)
-                keep_poses()
+            x_now = x_live.tolist()      # the state (eta, nu)
+            put(x_now)
             modes.append(mode)
             if ident_ticks is not None:
                 st = eng.ident_status()
                 ident_ticks.append((t, mode == "IDENT", st.get("axis") if st else None,
-                                    eng.errors.get("e_z") is not None, *tau, *x_now[[6, 7, 8, 11]],
-                                    *x_now[[2, 3, 4]], *x_now[[0, 1, 2, 5]], sp.z_d))
+                                    eng.errors.get("e_z") is not None, *tau,
+                                    *[x_now[i] for i in (6, 7, 8, 11, 2, 3, 4, 0, 1, 2, 5)],
+                                    sp.z_d))
         else:   # a tick past the series' rows (none of the block's): its clearance still counts
-            cur[0] = j
-            eta_now = x_now[0:6]
-            _, _, _, _, p = true_wall_state_and_sonar(eta_now, x_now[6:12], wall_of(eta_now))
+            flush_rows()                 # (the block's rows scored first)
+            if cur[1] == ROW_BLOCK + POSES:
+                keep_poses()
+            j = cur[1]
+            ring[j] = x_live
+            ring_t[j] = t
+            cur[0] = cur[1] = j + 1
+            eta_now = ring[j, 0:6]
+            _, _, _, _, p = true_wall_state_and_sonar(eta_now, ring[j, 6:12], wall_of(eta_now))
             closest[0] = min(closest[0], world.clearance(p))
+        if eng.fixes_accepted != fixes_seen:   # (judged with the block: check_fixes)
+            fixes_seen = eng.fixes_accepted
+            fix_checks.append((check_fix, eng.last_fix, cur[1] + len(block) // width))
+        if eng.frame_id != frames_seen:
+            frames_seen = eng.frame_id
+            fix_checks.append((check_second_lines, eng.last_fix, cur[1] + len(block) // width))
+        if mode != mode_seen:
+            mode_seen = mode
+            mode_changes.append([round(t, 6), mode, eng.mode_reason])
         if True in eng.saturated.tolist() and mode not in ("DISARMED", "FAILSAFE"):
             sat_ticks += 1
         k += 1
+        if k - cur[3] == block_ticks and k <= n:
+            flush_rows()
+            keep_poses()
 
     # the engine's compiled kernels loaded before the loop is timed (start-up, not the loop:
     # bench/bench_startup.py measures it), as a real-time loop loads them before its first
@@ -414,7 +433,7 @@ def _run(scenario: Any, seed: int | None, duration: float | None, record: str | 
     finally:
         wall_time = time.perf_counter() - w0
         cpu_time = time.process_time() - c0
-    flush_rows(min(k, n))
+    flush_rows()
     rows = rows[:min(k, n)]
     t = rows[:, 0]
     ex = rows[:, 1] - rows[:, 3]
