@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import math
 from itertools import chain as _chain, repeat as _repeat
-from operator import attrgetter
+from operator import attrgetter, gt as _gt
 
 import numpy as np
 from numba import njit
@@ -48,6 +48,7 @@ class _DeviceIndex(dict):
 
 _DEVICE_INDEX = _DeviceIndex({T: DEVICES.index(name) for T, name in DEVICE_OF.items()})
 _get_t = attrgetter("t")
+_ZEROS = (0,) * len(DEVICES)            # (no decode errors on a simulated link)
 #: each device's room for times at first (grown as needed: :meth:`SimLink._grow`)
 _TIMES_CAP = 512
 #: batches of samples (or commands) left for :meth:`SimLink.health` to count before they are
@@ -351,11 +352,11 @@ class SimLink:
         rates, ages = self._rate_age.tolist()
         stale_s, faults, closed = self.stale_s, self.faults, self._closed
         detail = "closed" if closed else ""
+        if faults is None:              # (the entries made at C level: map, not a loop)
+            return dict(zip(DEVICES, map(_link_health, DEVICES, rates, ages, _ZEROS,
+                                         map(_gt, ages, map(stale_s.__getitem__, DEVICES)),
+                                         _repeat(not closed), _repeat(detail))))
         out = {}
-        if faults is None:
-            for name, rate, age in zip(DEVICES, rates, ages):
-                out[name] = _link_health(name, rate, age, 0, age > stale_s[name], not closed, detail)
-            return out
         for name, rate, age in zip(DEVICES, rates, ages):
             unplugged = faults.disconnected(name, now)
             out[name] = _link_health(
