@@ -191,8 +191,12 @@ class SimLink:
         self._newest = np.full(len(DEVICES), -math.inf)
         #: the kernel's answer: each device's rate (row 0, Hz) and age (row 1, s)
         self._rate_age = np.empty((2, len(DEVICES)))
-        #: the times the rows hold (an upper bound, the kernel's count after each call)
-        self._held = 0
+        #: the times the rows hold (the kernel's count after each call); the kernel loaded
+        #: from numba's cache here, with no time to count, not at the first health call
+        #: (a run's loop, a real-time loop's first quarter second)
+        self._held = count_times_nb(np.zeros(0), np.zeros(0, np.intp), self._times_buf,
+                                    self._rows, self._newest, False, 0.0, 0.0, 0.0,
+                                    self._rate_age)
         #: the batches of samples (and the commands' times) since :meth:`health` last counted
         #: them: only health reads the rates and ages, so a sample is counted there, not on
         #: its way in, in one compiled pass (at most :data:`_UNCOUNTED_MAX` batches left waiting)
