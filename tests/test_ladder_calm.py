@@ -35,13 +35,23 @@ class _Log(EngineRecorder):
             self.events.append(("alert", round(t, 2), payload["level"], payload["text"]))
 
 
-def _scenario(base: str, current: tuple[float, float], faults: list[dict], seed: int):
+def _scenario(base: str, current: tuple[float, float], faults: list[dict], seed: int,
+              **tables):
     """The built-in ``base`` with a current (speed m/s, towards deg) and ``faults``, as
-    ``sonarservo run`` parses a written scenario (the fault validated as a campaign's)."""
+    ``sonarservo run`` parses a written scenario (the fault validated as a campaign's);
+    ``tables``: its tables' keys replaced (a table given drops the scenario's schedule)."""
     data = tomllib.loads(BUILTINS[base])
     data["current"] = {"speed_mps": current[0], "direction_deg": current[1]}
     data["faults"] = faults
+    for name, keys in tables.items():
+        data.setdefault(name, {}).update(keys)
+        data.pop("schedule", None)
     return parse_scenario(to_toml(data), "calm", "test"), seed
+
+
+#: wall-end's wall 8 m long, the vehicle 2.6 m off it travelling 0.2 m/s: WALL END at ~22 s
+SHORT_WALL = {"world": {"length_m": 8.0}, "setpoint": {"ydot_d": 0.2, "x_d": 2.5},
+              "initial": {"x": 2.6, "psi_deg": 0.0}}
 
 
 def _fly(engine_cls, sc, seed: int, duration: float, commands: dict, **config) -> dict:
@@ -104,24 +114,28 @@ COMMANDS = st.sampled_from([
 
 
 @settings(max_examples=10, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(base=st.sampled_from(["paper-calm", "paper-waves", "wall-end"]),
+@given(base=st.sampled_from([("paper-calm", {}), ("paper-waves", {}), ("wall-end", {}),
+                             ("wall-end", SHORT_WALL)]),
        current=st.tuples(st.floats(0.0, 0.3), st.floats(0.0, 360.0)),
        fault=FAULTS, start=st.floats(2.0, 14.0), length=st.floats(0.5, 12.0),
        seed=st.integers(1, 10_000),
-       commands=st.dictionaries(st.integers(1, 1000), COMMANDS, max_size=4),
-       nav_stale_s=st.sampled_from([1.0, 0.4]), lost_s=st.sampled_from([(10.0, 30.0), (2.0, 5.0)]))
+       commands=st.dictionaries(st.integers(1, 1500), COMMANDS, max_size=4),
+       nav_stale_s=st.sampled_from([1.0, 0.4]), lost_s=st.sampled_from([(10.0, 30.0), (2.0, 5.0)]),
+       failsafe_action=st.sampled_from(["zero", "hold", "surface"]))
 def test_calm_ticks_give_the_modes_reasons_alerts_and_thrust_of_a_walk_every_tick(
-        base, current, fault, start, length, seed, commands, nav_stale_s, lost_s):
-    """Random scenarios (a current, one fault, up to four operator commands at random ticks,
-    the navigation timeout the default or shorter than the fusion's holds, the lost-wall
-    alarm and FAILSAFE the defaults or within the run) flown 20 s by both engines: the same
-    mode changes with their reasons, the same alerts and commands' acks in the same order,
-    the same mode, reason and thrust every tick."""
+        base, current, fault, start, length, seed, commands, nav_stale_s, lost_s,
+        failsafe_action):
+    """Random scenarios (a current, one fault, up to four operator commands at random ticks:
+    DISARMED, FAILSAFE, IDENT, TOO NEAR by a setpoint near the standoff, WALL END on a short
+    wall; the navigation timeout the default or shorter than the fusion's holds, the
+    lost-wall alarm and FAILSAFE the defaults or within the run, each failsafe action)
+    flown 30 s by both engines: the same mode changes with their reasons, the same alerts
+    and commands' acks in the same order, the same mode, reason and thrust every tick."""
     faults = [] if fault is None else [{**fault, "start_s": start, "duration_s": length}]
-    sc, seed = _scenario(base, current, faults, seed)
+    sc, seed = _scenario(base[0], current, faults, seed, **base[1])
     config = dict(nav_stale_timeout_s=nav_stale_s, lost_hold_s=lost_s[0],
-                  lost_failsafe_s=lost_s[1])
-    _fly_both(sc, seed, 20.0, commands, **config)
+                  lost_failsafe_s=lost_s[1], failsafe_action=failsafe_action)
+    _fly_both(sc, seed, 30.0, commands, **config)
 
 
 def test_a_quiet_run_is_calm_on_most_ticks_and_walks_on_its_events():
@@ -173,6 +187,10 @@ def test_a_dvl_lock_lost_while_calm_is_a_navigation_failsafe_at_the_walks_tick()
     stale = [e for e in calm["events"] if e[0] == "mode" and e[3] == "FAILSAFE"]
     assert stale and stale[0][4].startswith("navigation stale: dvl"), calm["events"]
     assert calm["calm"].count("SERVOING") > 200
+    # the latched FAILSAFE (armed: the navigation's) is calm until the re-arm
+    failsafe = sum(1 for t in calm["ticks"] if t[1] == "FAILSAFE")
+    assert calm["calm"].count("FAILSAFE") > 0.9 * failsafe > 100, (calm["calm"].count("FAILSAFE"),
+                                                                   failsafe)
 
 
 def test_corners_turned_in_the_tank_circuit_at_the_walks_ticks():
@@ -196,3 +214,85 @@ def test_a_setpoint_near_the_standoff_is_too_near_at_the_walks_tick():
     near = [e for e in calm["events"] if e[0] == "mode" and e[3] == "TOO NEAR"]
     assert near and "below the standoff" in near[0][4], calm["events"]
     assert calm["calm"].count("SERVOING") > 300
+
+
+def _modes(flight: dict) -> list[tuple]:
+    """The flight's mode changes: (t, to, reason)."""
+    return [(e[1], e[3], e[4]) for e in flight["events"] if e[0] == "mode"]
+
+
+def _calm_share(flight: dict, mode: str) -> float:
+    """The share of ``mode``'s ticks that ended calm."""
+    n = sum(1 for t in flight["ticks"] if t[1] == mode)
+    assert n > 0, (mode, _modes(flight))
+    return flight["calm"].count(mode) / n
+
+
+def test_too_near_is_calm_while_it_backs_off_and_back_to_servoing_at_the_walks_tick():
+    """x_d 1.1 m at 6 s (TOO NEAR, whose standoff rule gives its own reason every tick while
+    ``x - 2 sigma_x`` is below the standoff + 0.2 m), then 2.0 m at 20 s, in waves and a
+    0.2 m/s current: calm through TOO NEAR, watching ``x - 2 sigma_x`` from above, and
+    back to SERVOING ("backed off to ...") at the walk's tick (fails when the calm does
+    not watch it)."""
+    sc, seed = _scenario("paper-waves", (0.2, 90.0), [], 2)
+    cmds = {300: {"op": "set", "key": "x_d", "value": 1.1},
+            1000: {"op": "set", "key": "x_d", "value": 2.0}}
+    calm = _fly_both(sc, seed, 30.0, cmds)
+    modes = _modes(calm)
+    assert [m[1] for m in modes[-2:]] == ["TOO NEAR", "SERVOING"], modes
+    assert modes[-1][2].startswith("backed off to"), modes
+    assert _calm_share(calm, "TOO NEAR") > 0.9
+
+
+def test_too_near_on_dead_reckoning_backs_off_calm_and_returns_to_lost_wall_at_the_walks_tick():
+    """A sonar blackout of 20 s at 6 s with x_d 1.1 m in a 0.3 m/s current towards the wall
+    (tests/test_lost_wall.py's case): LOST WALL, TOO NEAR on dead reckoning, backed off on
+    dead reckoning to LOST WALL, the wall reacquired: calm in each, the changes at the
+    walk's ticks with their reasons."""
+    faults = [{"kind": "sonar_blackout", "start_s": 6.0, "duration_s": 20.0}]
+    sc, seed = _scenario("paper-calm", (0.3, 90.0), faults, 2)
+    calm = _fly_both(sc, seed, 30.0, {200: {"op": "set", "key": "x_d", "value": 1.1}})
+    modes = _modes(calm)
+    assert [m[1] for m in modes[2:]] == ["LOST WALL", "TOO NEAR", "LOST WALL", "SERVOING"], modes
+    assert modes[4][2].startswith("backed off on dead reckoning"), modes
+    assert _calm_share(calm, "TOO NEAR") > 0.9 and _calm_share(calm, "LOST WALL") > 0.9
+
+
+def test_a_stop_and_a_disarm_are_calm_until_the_operator_arms_again():
+    """``stop`` (FAILSAFE, latched, the link disarmed) and ``disarm`` (DISARMED) at 6 s, in a
+    0.1 m/s current, ``arm`` at 14 s: calm until the arm, then SEARCHING and SERVOING at the
+    walk's ticks."""
+    for op, mode in (("stop", "FAILSAFE"), ("disarm", "DISARMED")):
+        sc, seed = _scenario("paper-calm", (0.1, 90.0), [], 1)
+        calm = _fly_both(sc, seed, 20.0, {300: {"op": op}, 700: {"op": "arm"}})
+        modes = _modes(calm)
+        assert [m[1] for m in modes[2:]] == [mode, "SEARCHING", "SERVOING"], modes
+        assert _calm_share(calm, mode) > 0.95
+
+
+def test_the_lost_wall_failsafe_zero_holds_off_the_wall_at_the_walks_tick():
+    """A sonar blackout from 6 s in a 0.3 m/s current towards the wall, the lost-wall
+    FAILSAFE at 4 s with action zero: zero thrust, calm, while the dead-reckoned wall's
+    ``x - 2 sigma_x`` is beyond the standoff + 0.5 m, then the alarm and the hold-off at the
+    walk's tick (fails when the calm does not watch it)."""
+    faults = [{"kind": "sonar_blackout", "start_s": 6.0, "duration_s": 30.0}]
+    sc, seed = _scenario("paper-calm", (0.3, 0.0), faults, 2)
+    calm = _fly_both(sc, seed, 25.0, {}, lost_hold_s=2.0, lost_failsafe_s=4.0,
+                     failsafe_action="zero")
+    modes = _modes(calm)
+    assert [m[1] for m in modes[2:]] == ["LOST WALL", "FAILSAFE", "FAILSAFE"], modes
+    assert modes[-1][2].startswith("action zero: the last known wall may be"), modes
+    assert _calm_share(calm, "FAILSAFE") > 0.9
+
+
+def test_wall_end_is_held_calm_and_left_at_the_walks_tick():
+    """An 8 m wall travelled at 0.2 m/s in a 0.1 m/s current: WALL END at its end, calm
+    between the fixes while holding (none of them starting a run of clear fixes), and,
+    ydot_d reversed at 30 s, SERVOING again after 0.9 s of clear fixes ("wall end no longer
+    ahead") at the walk's tick."""
+    sc, seed = _scenario("wall-end", (0.1, 90.0), [], 1, **SHORT_WALL)
+    calm = _fly_both(sc, seed, 40.0, {1500: {"op": "set", "key": "ydot_d", "value": -0.2}})
+    modes = _modes(calm)
+    assert [m[1] for m in modes[2:]] == ["WALL END", "SERVOING"], modes
+    assert modes[-1][2] == "wall end no longer ahead", modes
+    assert _calm_share(calm, "WALL END") > 0.8

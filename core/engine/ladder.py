@@ -21,8 +21,8 @@ from core.fusion import Estimate
 from core.modes import DISARMED, MODE_TABLE, TOO_NEAR, ModeTable, Transition
 from core.engine.config import (CORNER_DONE_DEG, FOREIGN_ARM_ALERT_S, FOREIGN_ARM_REASON, HEALTH_CHECK_S,
                                 TOO_NEAR_HYSTERESIS_M)
-from core.engine.machine import (ACTIONS, GUARDS, QUIET, TICK_LOOKS, Calm, Situation, action,
-                                 credible, guard, quiet)
+from core.engine.machine import (ACTIONS, CALM_MARGIN_S, GUARDS, QUIET, STILL, TICK_LOOKS, Calm,
+                                 Situation, action, credible, guard, quiet, still)
 
 
 #: the calm's key (:class:`core.engine.machine.Calm`): the inputs of the ladder's guards that
@@ -30,16 +30,16 @@ from core.engine.machine import (ACTIONS, GUARDS, QUIET, TICK_LOOKS, Calm, Situa
 #: each the same object, or an equal value; a fix's wall line, whose inlier mask cannot be
 #: compared so, is a new object at every fix that finds one, and such a comparison counts as
 #: different): the mode state (the mode and reason, the operator's arm, a fix since arming,
-#: the sub-states), the link's armed flag, the arming time, the fix path's findings ahead and
-#: the configuration. What changes only in the ladder's walk (its actions), in
-#: :meth:`ModeLadder.set_mode`, a command (:meth:`ModeLadder._command`) or a link call raising
-#: (``Engine._link_error``) drops the calm there instead: the setpoint, the sub-states as a
-#: command sets them. (A table, guards or actions changed on a live engine need ``_walk_of``
+#: the sub-states), the link's armed flag, the arming time, the fix path's findings ahead
+#: (and when its run of clear fixes began, WALL END's) and the configuration. What changes
+#: only in the ladder's walk (its actions), in :meth:`ModeLadder.set_mode`, a command
+#: (:meth:`ModeLadder._command`) or a link call raising (``Engine._link_error``) drops the
+#: calm there instead: the setpoint, the sub-states as a command sets them. (A table, guards or actions changed on a live engine need ``_walk_of``
 #: and ``_calm`` dropped.)
 CALM_KEY = attrgetter("mode_state.mode", "mode_state.reason", "mode_state.operator_armed",
                       "mode_state.fix_since_arm", "mode_state.evasion", "mode_state.lost",
                       "mode_state.failsafe", "mode_state.ident", "link.armed", "_armed_t",
-                      "_corner", "_candidate", "_end_ahead", "config")
+                      "_corner", "_candidate", "_end_ahead", "_clear_since", "config")
 
 
 class ModeLadder:
@@ -205,7 +205,7 @@ class ModeLadder:
                          and (calm.credible is None or credible(
                              est, self.config.lost_wall_timeout_s) is calm.credible)
                          and (calm.near_min == -math.inf
-                              or nearest_wall(est.x, est.var_x) >= calm.near_min)
+                              or calm.near_min <= nearest_wall(est.x, est.var_x) <= calm.near_max)
                          and (calm.nav_n < 0 or (len(nav_t) == calm.nav_n and t < max(
                              min(nav_t.values()), calm.nav_from) + calm.nav_limit)))
             except (TypeError, ValueError):
@@ -224,8 +224,9 @@ class ModeLadder:
     def _walk_tick(self, t: float, est: Estimate, link_problem: str | None,
                    looked: dict | None) -> None:
         """:meth:`_update_mode`'s walk (``looked``: the news of the tick looks a calm tick ran:
-        ``Situation.looked``); when it takes no row, the calm after it
-        (:meth:`_calm_after`)."""
+        ``Situation.looked``); when it takes no row, or ends with no effect (at a stage's
+        holds giving its reason, or at a settling row into the mode with its own reason),
+        the calm after it (:meth:`_calm_after`)."""
         s = Situation(self, t, est, link_problem)
         s.looked = looked
         mode = self.mode_state.mode
@@ -233,64 +234,92 @@ class ModeLadder:
             walk = self._walk_of[mode]
         except (AttributeError, KeyError):
             walk = self._walk(mode)
-        for k, look, needs, blocks, holds in walk:
+        for j, (k, look, needs, blocks, holds) in enumerate(walk):
             if look is not None:
                 look(self, s)
             if needs is not None and needs(self, s) is None:
                 continue   # (none of its rows' guards nor its holds can give a reason)
-            for row_needs, rows in blocks:
+            for b, (row_needs, rows) in enumerate(blocks):
                 if row_needs is not None and row_needs(self, s) is None:
                     continue   # (none of these rows' guards can give a reason)
-                for i, row, g in rows:
+                for p, (i, row, g) in enumerate(rows):
                     reason = g(self, s)
                     if reason is not None:
+                        # (a settling row into the mode with its own reason changes nothing:
+                        # set_mode does nothing; the walk ends there, as at a holds)
+                        still = (row.settles and row.to == mode and not row.enter
+                                 and not row.then and reason == self.mode_state.reason)
                         self._walk_on(k, i, row, reason, s)
+                        if still and self.calm_ticks:
+                            self._calm = self._calm_after(mode, s, (j, b, p))
                         return
             if holds is not None and holds(self, s) is not None:
+                if self.calm_ticks:
+                    self._calm = self._calm_after(mode, s, (j, None, None))
                 return
         if self.calm_ticks:
             self._calm = self._calm_after(mode, s)
 
-    def _calm_after(self, mode: str, s: Situation) -> Calm | None:
-        """The calm after a walk in ``mode`` that took no row, on its Situation ``s``: the
-        rules (:data:`core.engine.machine.QUIET`) of what the walk judges, in its order (a
-        needs that the rule says gives None covers its rows and holds, as in the walk); None
-        when one has no rule or its rule cannot say."""
+    def _calm_after(self, mode: str, s: Situation,
+                    end: tuple[int, int | None, int | None] | None = None) -> Calm | None:
+        """The calm after a walk in ``mode`` on its Situation ``s`` that took no row (``end``
+        None), or that ended with no effect at ``end``: ``(j, None, None)`` the holds of its
+        ``j``-th stage, ``(j, b, p)`` the ``p``-th row of that stage's block ``b``, a settling
+        row giving the mode's own reason. The rules of what the walk judges, in its order: the
+        :data:`core.engine.machine.QUIET` rule of each guard or look before the end (a needs
+        that its rule says gives None covers its rows and holds, as in the walk), the
+        :data:`core.engine.machine.STILL` rule of the guard it ended on and of the needs that
+        let the walk reach it (the stage's, the block's). None when one has no rule or its
+        rule cannot say."""
         plan = self.__dict__.get("_calm_plan_of", {}).get(mode)
         if plan is None:   # (the walks' cache dropped without it: none until rebuilt)
             return None
         calm = Calm(CALM_KEY(self))
         untils, looks = [math.inf], []
 
-        def quiet_until(name: str) -> bool:
-            """The rule of ``name`` says until when it stays quiet (kept in ``untils``):
-            True; it has no rule or its rule cannot say: False."""
-            fn = QUIET.get(name)
+        def until(rules: dict, name: str) -> bool:
+            """The rule of ``name`` in ``rules`` says until when its guard stays as it is
+            (kept in ``untils``): True; it has no rule or its rule cannot say: False."""
+            fn = rules.get(name)
             u = None if fn is None else fn(self, s, calm)
             if u is None:
                 return False
             untils.append(u)
             return True
 
-        for look, needs, blocks, holds in plan:
+        stop, at_block, at_row = end if end is not None else (len(plan), None, None)
+        for j, (look, needs, blocks, holds) in enumerate(plan[:stop + 1]):
+            last = j == stop
             if look:
                 if look in TICK_LOOKS:
                     looks.append((look, getattr(self, TICK_LOOKS[look])))
-                elif not quiet_until(look):
+                elif not until(QUIET, look):
                     return None
-            if needs and quiet_until(needs):   # the stage's rows and holds ruled out with it
-                continue
-            for row_needs, row_guards in blocks:
-                if row_needs and quiet_until(row_needs):   # the block's rows ruled out with it
+            if needs:
+                if last:   # (it gave a reason: the walk judged the stage)
+                    if not until(STILL, needs):
+                        return None
+                elif until(QUIET, needs):   # the stage's rows and holds ruled out with it
                     continue
-                if not all(quiet_until(name) for name in row_guards):
+            for b, (row_needs, row_guards) in enumerate(blocks):
+                if last and b == at_block:   # the block of the row the walk ended on
+                    if row_needs and not until(STILL, row_needs):
+                        return None
+                    if not (all(until(QUIET, name) for name in row_guards[:at_row])
+                            and until(STILL, row_guards[at_row])):
+                        return None
+                    break
+                if row_needs and until(QUIET, row_needs):   # the block's rows ruled out with it
+                    continue
+                if not all(until(QUIET, name) for name in row_guards):
                     return None
-            if holds and not quiet_until(holds):
-                return None
-        until = min(untils)
-        if calm.broken or not until > s.t:
+            else:
+                if holds and not until(STILL if last else QUIET, holds):
+                    return None
+        until_t = min(untils)
+        if calm.broken or not until_t > s.t:
             return None
-        calm.until, calm.looks = until, tuple(looks)
+        calm.until, calm.looks = until_t, tuple(looks)
         return calm
 
     def _command(self, cmd) -> dict:
@@ -347,13 +376,20 @@ def note_disarmed(e, s: Situation) -> None:
     ms.fix_since_arm = False
 
 
-def _armed_calm(e, s: Situation, calm: Calm) -> float | None:
-    """Armed (the calm's key): :func:`note_disarmed` does nothing and :func:`not_armed` gives
-    no reason."""
-    return math.inf if s.armed else None
-
-
-quiet("note_disarmed")(_armed_calm)
+@quiet("note_disarmed")
+def note_disarmed_calm(e, s: Situation, calm: Calm) -> float | None:
+    """Armed (the calm's key: the operator's arm and the link's): it does nothing. Not
+    armed, once it has cleared the operator's arm and the fix since arming (the key): what
+    it finds is the key's (the link's armed flag), and it does nothing until the armed
+    elsewhere warning is due again (not while the mode's reason says so)."""
+    if s.armed:
+        return math.inf
+    ms = e.mode_state
+    if ms.operator_armed or ms.fix_since_arm:
+        return None
+    if e.link.armed and ms.reason != FOREIGN_ARM_REASON:
+        return ms.foreign_alert_t + FOREIGN_ARM_ALERT_S - CALM_MARGIN_S
+    return math.inf
 
 
 @guard
@@ -369,12 +405,29 @@ def link_disarmed(e, s: Situation) -> str | None:
     return None
 
 
+@quiet("link_disarmed")
+def link_disarmed_calm(e, s: Situation, calm: Calm) -> float | None:
+    """It gives no reason (its inputs are the key's: the arm, the mode and its reason, the
+    latch, and what :func:`note_disarmed` found of them)."""
+    return math.inf if link_disarmed(e, s) is None else None
+
+
 @guard
 def not_armed(e, s: Situation) -> str | None:
     return "not armed" if not s.armed else None
 
 
-quiet("not_armed")(_armed_calm)
+@quiet("not_armed")
+def not_armed_calm(e, s: Situation, calm: Calm) -> float | None:
+    """Armed (the calm's key): no reason."""
+    return math.inf if s.armed else None
+
+
+@still("not_armed")
+def not_armed_still(e, s: Situation, calm: Calm) -> float | None:
+    """Not armed (the calm's key): its reason, the disarmed stage's rows judged and its
+    holds ending the ladder."""
+    return math.inf if not s.armed else None
 
 
 # -- 6. acquire -----------------------------------------------------------------------------
@@ -450,6 +503,16 @@ def within_standoff_calm(e, s: Situation, calm: Calm) -> float | None:
     return calm.watch_near(e.config.min_standoff_m)
 
 
+@still("within_standoff")
+def within_standoff_still(e, s: Situation, calm: Calm) -> float | None:
+    """In TOO NEAR (not on dead reckoning: the key) it gives the mode's own reason, which
+    changes nothing: while ``x - 2 sigma_x`` is a number below the standoff +
+    ``TOO_NEAR_HYSTERESIS_M`` (then the guard takes it, not x)."""
+    if s.on_dead_reckoning or e.mode_state.mode != TOO_NEAR:
+        return None
+    return calm.watch_below(e.config.min_standoff_m + TOO_NEAR_HYSTERESIS_M)
+
+
 @guard
 def backed_off(e, s: Situation) -> str | None:
     """TOO NEAR (not on dead reckoning) beyond the standoff + ``TOO_NEAR_HYSTERESIS_M``."""
@@ -459,6 +522,13 @@ def backed_off(e, s: Situation) -> str | None:
     if math.isfinite(near) and near < e.config.min_standoff_m + TOO_NEAR_HYSTERESIS_M:
         return None
     return f"backed off to {x:.2f} m"
+
+
+@quiet("backed_off")
+def backed_off_calm(e, s: Situation, calm: Calm) -> float | None:
+    """On dead reckoning (the key: TOO NEAR entered from LOST WALL): none. (Off it, the walk
+    judges it only when the standoff rule gave None, and then it gives its reason.)"""
+    return math.inf if s.on_dead_reckoning else None
 
 
 @guard
@@ -585,3 +655,14 @@ def wall_end_clear(e, s: Situation) -> str | None:
                 "wall end: no along-wall motion wanted")
     return None
 
+
+@quiet("wall_end_clear")
+def wall_end_clear_calm(e, s: Situation, calm: Calm) -> float | None:
+    """No reason while the last fix began no run of clear fixes (``_clear_since`` None, in
+    the key: ``_clear_for`` is NaN, whatever the fixes' times); its other inputs are the
+    key's (the corner, the wall across the way, the configuration) or drop the calm (the
+    setpoint's ydot_d). During a run of clear fixes: walked (its length grows with each
+    fix's time, which the key does not hold)."""
+    if e._clear_since is None and wall_end_clear(e, s) is None:
+        return math.inf
+    return None

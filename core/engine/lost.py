@@ -13,7 +13,8 @@ from core.modes import LOST_WALL, TOO_NEAR
 from core.station import STATION_DEADBAND_M, StationHold
 from core.engine.config import TOO_NEAR_HYSTERESIS_M
 from core.engine.machine import (CALM_MARGIN_S, Calm, FailsafeState, Situation, action, guard,
-                                 quiet)
+                                 quiet, still)
+from core.engine.watchdog import navigation_or_link_down_calm
 
 #: what each lost-wall failsafe action does, as its reason says
 FAILSAFE_DOES = {"zero": "zero thrust, holding off the last known wall on dead reckoning "
@@ -76,6 +77,12 @@ def failsafe_latched(e, s: Situation) -> str | None:
     return "FAILSAFE latched" if e.mode_state.failsafe.latched else None
 
 
+@still("failsafe_latched")
+def failsafe_latched_still(e, s: Situation, calm: Calm) -> float | None:
+    """Latched (the key: the failsafe's sub-state): its reason, ending the ladder."""
+    return math.inf if e.mode_state.failsafe.latched else None
+
+
 @guard
 def keeping_clear_without_navigation(e, s: Situation) -> str | None:
     """Keeping clear of the wall (hold, surface, a guarded zero) needs navigation and links:
@@ -87,6 +94,16 @@ def keeping_clear_without_navigation(e, s: Situation) -> str | None:
         return None
     return (f"{problem} (failsafe action now zero thrust: no navigation to keep clear of the "
             f"wall on)")
+
+
+@quiet("keeping_clear_without_navigation")
+def keeping_clear_without_navigation_calm(e, s: Situation, calm: Calm) -> float | None:
+    """Not keeping clear (the key: the failsafe's sub-state): none. Keeping clear: the
+    watchdog's problem is what it reads, bounded by the watchdog's own rule (the navigation
+    devices' ages watched, the link's health checked on its schedule)."""
+    if e.mode_state.failsafe.keep_clear is None:
+        return math.inf
+    return navigation_or_link_down_calm(e, s, calm)
 
 
 @action
@@ -111,6 +128,16 @@ def lost_wall_within_hold_off(e, s: Situation) -> str | None:
                 f"{cfg.min_standoff_m + LOST_HOLD_MARGIN_M:g} m: holding off it on dead "
                 f"reckoning at {e._hold_off_m(est):.2f} m")
     return None
+
+
+@quiet("lost_wall_within_hold_off")
+def lost_wall_within_hold_off_calm(e, s: Situation, calm: Calm) -> float | None:
+    """Not guarding (the key: the failsafe's sub-state): none; guarding, while ``x - 2
+    sigma_x`` is not below the standoff + ``LOST_HOLD_MARGIN_M`` (whether or not the
+    estimate dead-reckons: without it the guard gives None too)."""
+    if e.mode_state.failsafe.keep_clear != "guard":
+        return math.inf
+    return calm.watch_near(e.config.min_standoff_m + LOST_HOLD_MARGIN_M)
 
 
 @action
@@ -266,3 +293,13 @@ def dead_reckoned_backed_off(e, s: Situation) -> str | None:
         return None
     two_sigma = STANDOFF_SIGMAS * math.sqrt(max(0.0, est.var_x))
     return f"backed off on dead reckoning to {est.x:.2f} m (2 sigma {two_sigma:.2f} m); still no fix"
+
+
+@quiet("dead_reckoned_backed_off")
+def dead_reckoned_backed_off_calm(e, s: Situation, calm: Calm) -> float | None:
+    """Not TOO NEAR on dead reckoning (the key: the lost-wall sub-state): none; else while
+    ``x - 2 sigma_x`` is a number below the standoff + ``TOO_NEAR_HYSTERESIS_M`` (the guard's
+    is None without dead reckoning too: the watch is at most stricter)."""
+    if not e.mode_state.lost.too_near_on_dr:
+        return math.inf
+    return calm.watch_below(e.config.min_standoff_m + TOO_NEAR_HYSTERESIS_M)

@@ -17,6 +17,7 @@ their concern (core.engine.ladder, lost, evasion, ident, watchdog).
 from __future__ import annotations
 
 import math
+import sys
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, Callable
 
@@ -229,17 +230,21 @@ CALM_MARGIN_S = 1e-6
 
 class Calm:
     """What a quiet tick checks instead of the ladder's walk (``Engine._calm``), built after a
-    walk in which no row was taken (``ModeLadder._calm_after``) from the :data:`QUIET` rules of
-    every guard and look that walk judged: while the inputs that change only on events are the
+    walk in which no row was taken, or that ended with no effect (a stage's ``holds`` giving
+    a reason: FAILSAFE latched, not armed; a settling row giving the mode's own reason: TOO
+    NEAR's standoff rule), (``ModeLadder._calm_after``) from the :data:`QUIET` rules of
+    every guard and look that walk judged and the :data:`STILL` rule of the one it ended on:
+    while the inputs that change only on events are the
     same (:attr:`key`: the mode, its reason, the operator's arm and the link's, the
     sub-states, the fix path's findings, the configuration), ``t`` is before
     :attr:`until` (the earliest deadline of a timed guard: a device's age, the lost-wall
-    clock) and the continuous values watched are on the quiet side (the standoff rule's
-    ``x - 2 sigma_x`` not below :attr:`near_min`, a credible wall as :attr:`credible`, the
-    navigation devices' last samples no older than when it was built), every guard the walk
-    judges gives None again and every look does nothing but the tick looks (:attr:`looks`:
-    the surge monitor's, which runs every tick). When in doubt (a guard or look without a rule,
-    a rule that cannot say) there is no calm and the tick walks.
+    clock) and the continuous values watched are on the quiet side (the standoff rules'
+    ``x - 2 sigma_x`` within [:attr:`near_min`, :attr:`near_max`], a credible wall as
+    :attr:`credible`, the navigation devices' last samples no older than when it was built),
+    every guard the walk judges gives None again (the one it ended on its reason), and every
+    look does nothing but the tick looks (:attr:`looks`: the surge monitor's, which runs
+    every tick). When in doubt (a guard or look without a rule, a rule that cannot say)
+    there is no calm and the tick walks.
 
     Attributes
     ----------
@@ -247,8 +252,10 @@ class Calm:
         The event inputs (``core.engine.ladder.CALM_KEY``), compared in a calm tick.
     until : float
         A calm tick's ``t`` is below it, s.
-    near_min : float
-        ``Engine._near_wall(est)[1]`` is not below it, m (-inf: not watched).
+    near_min, near_max : float
+        :func:`core.control.nearest_wall` of the tick's estimate (``x - 2 sigma_x``) is
+        within ``[near_min, near_max]``, m (``near_min`` -inf: not watched; a watch from
+        above, :meth:`watch_below`, also keeps it finite).
     credible : bool or None
         :func:`credible` of the tick's estimate is it (None: not watched).
     nav_n : int
@@ -265,11 +272,11 @@ class Calm:
         Two rules asked for opposite watches (no calm).
     """
 
-    __slots__ = ("key", "until", "near_min", "credible", "nav_n", "nav_from", "nav_limit",
-                 "looks", "broken")
+    __slots__ = ("key", "until", "near_min", "near_max", "credible", "nav_n", "nav_from",
+                 "nav_limit", "looks", "broken")
 
     def __init__(self, key: tuple) -> None:
-        self.key, self.until, self.near_min = key, math.inf, -math.inf
+        self.key, self.until, self.near_min, self.near_max = key, math.inf, -math.inf, math.inf
         self.credible: bool | None = None
         self.nav_n, self.nav_from, self.nav_limit = -1, -math.inf, -math.inf
         self.looks: tuple = ()
@@ -278,6 +285,13 @@ class Calm:
     def watch_near(self, near_min: float) -> float:
         """Watch ``x - 2 sigma_x`` not below ``near_min`` (m); returns inf (a rule's until)."""
         self.near_min = max(self.near_min, near_min)
+        return math.inf
+
+    def watch_below(self, limit: float) -> float:
+        """Watch ``x - 2 sigma_x`` finite and below ``limit`` (m); returns inf (a rule's
+        until)."""
+        self.near_max = min(self.near_max, math.nextafter(limit, -math.inf))
+        self.near_min = max(self.near_min, -sys.float_info.max)
         return math.inf
 
     def watch_credible(self, value: bool) -> float:
@@ -323,6 +337,16 @@ Rule = Callable[[Any, Situation, Calm], "float | None"]
 #: cannot say (the guard gave a reason: a needs, whose rows are then judged; or the inputs
 #: are not ones a calm watches): then the tick walks. A rule only reads (no effects).
 QUIET: dict[str, Rule] = {}
+#: the calm's rules of the guards that end a walk giving a reason with no effect (a stage's
+#: ``holds``, whose reason ends the ladder; a row that ``settles`` whose mode and reason are
+#: the engine's own, as TOO NEAR's standoff rule keeps giving, so that taking it changes
+#: nothing), by name: judged as :data:`QUIET`'s, on the Situation of the walk that ended
+#: there, ``rule(engine, s, calm)`` gives the time before which the guard keeps giving that
+#: reason, while the calm's key and watches hold (inf for no deadline), None when it cannot
+#: say: the walk ends at the same place with no effect (``ModeLadder._calm_after``). The
+#: needs of that stage (and of that row's block), which the walk found giving a reason,
+#: need one too: they give None, and the walk would go past
+STILL: dict[str, Rule] = {}
 #: the looks a calm tick still runs (their own state moves every tick: the surge monitor's
 #: window), by name: the engine's method ``method(t, est)`` that gives the look's news, None
 #: when there is none (the calm holds); the look's action takes a calm tick's news from
@@ -335,5 +359,14 @@ def quiet(name: str) -> Callable[[Rule], Rule]:
     (:data:`QUIET`)."""
     def register(fn: Rule) -> Rule:
         QUIET[name] = fn
+        return fn
+    return register
+
+
+def still(name: str) -> Callable[[Rule], Rule]:
+    """Register the decorated function as the calm's rule of the guard ``name`` while it
+    keeps giving the reason that ended the walk (:data:`STILL`)."""
+    def register(fn: Rule) -> Rule:
+        STILL[name] = fn
         return fn
     return register
