@@ -254,7 +254,7 @@ class ModeLadder:
                             self._calm = self._calm_after(mode, s, (j, b, p))
                         return
             if holds is not None and holds(self, s) is not None:
-                if self.calm_ticks:
+                if self.calm_ticks and holds.__name__ in STILL:   # (else no calm: _calm_after)
                     self._calm = self._calm_after(mode, s, (j, None, None))
                 return
         if self.calm_ticks:
@@ -274,6 +274,17 @@ class ModeLadder:
         plan = self.__dict__.get("_calm_plan_of", {}).get(mode)
         if plan is None:   # (the walks' cache dropped without it: none until rebuilt)
             return None
+        stop, at_block, at_row = end if end is not None else (len(plan), None, None)
+        if end is not None:   # (a guard it ended on without a rule: none, before any rule runs)
+            _, needs, blocks, holds = plan[stop]
+            ended = [needs] if needs else []
+            if at_block is None:
+                ended.append(holds)
+            else:
+                row_needs, row_guards = blocks[at_block]
+                ended += [row_needs, row_guards[at_row]] if row_needs else [row_guards[at_row]]
+            if not all(name in STILL for name in ended):
+                return None
         calm = Calm(CALM_KEY(self))
         untils, looks = [math.inf], []
 
@@ -287,7 +298,6 @@ class ModeLadder:
             untils.append(u)
             return True
 
-        stop, at_block, at_row = end if end is not None else (len(plan), None, None)
         for j, (look, needs, blocks, holds) in enumerate(plan[:stop + 1]):
             last = j == stop
             if look:
