@@ -16,12 +16,13 @@ measure another tree, copy this script into it (it imports the tree it sits in).
 
     .venv/bin/python bench/bench_ladder_walks.py --cases [--repeats 3]
 
-instead flies five runs that sit in the modes the campaign walks in, at fix fidelity in
+instead flies six runs that sit in the modes the campaign walks in, at fix fidelity in
 lockstep (as tests/test_ladder_calm.py does): ``stop`` at 2 s (FAILSAFE latched, disarmed),
 the DVL's lock lost at 4 s (FAILSAFE latched, armed), x_d 1.1 m at 6 s in waves and a
 current (TOO NEAR backing off), a sonar blackout with the lost-wall FAILSAFE's action zero
-(FAILSAFE guarding, then holding off) and the surge thruster stuck (TOO NEAR's evasion), and
-prints the ladder's CPU us a tick by mode, the best of ``--repeats``.
+(FAILSAFE guarding, then holding off), the surge thruster stuck (TOO NEAR's evasion) and an
+8 m wall travelled to its end (WALL END), and prints the ladder's CPU us a tick by mode, the
+best of ``--repeats``.
 """
 from __future__ import annotations
 
@@ -37,7 +38,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 
 #: --cases: name -> (scenario, current (m/s, towards deg), faults, seed, duration s,
-#: commands by tick, EngineConfig keys)
+#: commands by tick, EngineConfig keys[, the scenario's tables' keys replaced])
 CASES = {
     "stop at 2 s": ("paper-calm", (0.1, 90.0), [], 1, 60.0, {100: {"op": "stop"}}, {}),
     "DVL lost at 4 s": ("paper-calm", (0.2, 90.0), [{"kind": "dvl_lock_loss", "start_s": 4.0,
@@ -51,6 +52,9 @@ CASES = {
     "surge stuck": ("paper-calm", (0.1, 90.0), [{"kind": "thruster", "axis": "X", "mode": "stuck",
                                                  "start_s": 0.5, "duration_s": 20.0}], 1, 25.0,
                     {}, {}),
+    "an 8 m wall's end": ("wall-end", (0.1, 90.0), [], 1, 60.0, {}, {},
+                          {"world": {"length_m": 8.0}, "setpoint": {"ydot_d": 0.2, "x_d": 2.5},
+                           "initial": {"x": 2.6, "psi_deg": 0.0}}),
 }
 
 
@@ -77,10 +81,13 @@ def cases(repeats: int) -> None:
         ticks[mode] += 1
 
     ModeLadder._update_mode = timed
-    for name, (base, current, faults, seed, duration, commands, config) in CASES.items():
+    for name, (base, current, faults, seed, duration, commands, config, *tables) in CASES.items():
         data = tomllib.loads(BUILTINS[base])
         data["current"] = {"speed_mps": current[0], "direction_deg": current[1]}
         data["faults"] = faults
+        for table, keys in (tables[0] if tables else {}).items():
+            data.setdefault(table, {}).update(keys)
+            data.pop("schedule", None)
         sc = parse_scenario(to_toml(data), "case", name)
         best: dict = {}
         for _ in range(repeats):

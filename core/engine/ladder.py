@@ -234,15 +234,18 @@ class ModeLadder:
             walk = self._walk_of[mode]
         except (AttributeError, KeyError):
             walk = self._walk(mode)
-        for j, (k, look, needs, blocks, holds) in enumerate(walk):
+        for stage in walk:
+            k, look, needs, blocks, holds = stage
             if look is not None:
                 look(self, s)
             if needs is not None and needs(self, s) is None:
                 continue   # (none of its rows' guards nor its holds can give a reason)
-            for b, (row_needs, rows) in enumerate(blocks):
+            for block in blocks:
+                row_needs, rows = block
                 if row_needs is not None and row_needs(self, s) is None:
                     continue   # (none of these rows' guards can give a reason)
-                for p, (i, row, g) in enumerate(rows):
+                for entry in rows:
+                    i, row, g = entry
                     reason = g(self, s)
                     if reason is not None:
                         # (a settling row into the mode with its own reason changes nothing:
@@ -251,11 +254,12 @@ class ModeLadder:
                                  and not row.then and reason == self.mode_state.reason)
                         self._walk_on(k, i, row, reason, s)
                         if still and self.calm_ticks:
-                            self._calm = self._calm_after(mode, s, (j, b, p))
+                            self._calm = self._calm_after(mode, s, (
+                                walk.index(stage), blocks.index(block), rows.index(entry)))
                         return
             if holds is not None and holds(self, s) is not None:
                 if self.calm_ticks and holds.__name__ in STILL:   # (else no calm: _calm_after)
-                    self._calm = self._calm_after(mode, s, (j, None, None))
+                    self._calm = self._calm_after(mode, s, (walk.index(stage), None, None))
                 return
         if self.calm_ticks:
             self._calm = self._calm_after(mode, s)
