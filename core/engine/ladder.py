@@ -29,13 +29,13 @@ from core.engine.machine import (ACTIONS, CALM_MARGIN_S, GUARDS, QUIET, STILL, T
 #: change only on events, read as one tuple of the engine and compared in a calm tick (``==``:
 #: each the same object, or an equal value; a fix's wall line, whose inlier mask cannot be
 #: compared so, is a new object at every fix that finds one, and such a comparison counts as
-#: different): the mode state (the mode and reason, the operator's arm, a fix since arming,
-#: the sub-states), the link's armed flag, the arming time, the fix path's findings ahead
-#: (and when its run of clear fixes began, WALL END's) and the configuration. What changes
-#: only in the ladder's walk (its actions), in :meth:`ModeLadder.set_mode`, a command
-#: (:meth:`ModeLadder._command`) or a link call raising (``Engine._link_error``) drops the
-#: calm there instead: the setpoint, the sub-states as a command sets them. (A table, guards or actions changed on a live engine need ``_walk_of``
-#: and ``_calm`` dropped.)
+#: different): the mode state (the mode and reason, the operator's arm, a fix since arming, the
+#: sub-states), the link's armed flag, the arming time, the fix path's findings ahead (and when
+#: its run of clear fixes began, WALL END's) and the configuration. What changes only in the
+#: ladder's walk (its actions), in :meth:`ModeLadder.set_mode`, a command
+#: (:meth:`ModeLadder._command`) or a link call raising (``Engine._link_error``) drops the calm
+#: there instead: the setpoint, the sub-states as a command sets them. (A table, guards or
+#: actions changed on a live engine need ``_walk_of`` and ``_calm`` dropped.)
 CALM_KEY = attrgetter("mode_state.mode", "mode_state.reason", "mode_state.operator_armed",
                       "mode_state.fix_since_arm", "mode_state.evasion", "mode_state.lost",
                       "mode_state.failsafe", "mode_state.ident", "link.armed", "_armed_t",

@@ -232,19 +232,18 @@ class Calm:
     """What a quiet tick checks instead of the ladder's walk (``Engine._calm``), built after a
     walk in which no row was taken, or that ended with no effect (a stage's ``holds`` giving
     a reason: FAILSAFE latched, not armed; a settling row giving the mode's own reason: TOO
-    NEAR's standoff rule), (``ModeLadder._calm_after``) from the :data:`QUIET` rules of
+    NEAR's standoff rule), by ``ModeLadder._calm_after``, from the :data:`QUIET` rules of
     every guard and look that walk judged and the :data:`STILL` rule of the one it ended on:
-    while the inputs that change only on events are the
-    same (:attr:`key`: the mode, its reason, the operator's arm and the link's, the
-    sub-states, the fix path's findings, the configuration), ``t`` is before
-    :attr:`until` (the earliest deadline of a timed guard: a device's age, the lost-wall
-    clock) and the continuous values watched are on the quiet side (the standoff rules'
-    ``x - 2 sigma_x`` within [:attr:`near_min`, :attr:`near_max`], a credible wall as
-    :attr:`credible`, the navigation devices' last samples no older than when it was built),
-    every guard the walk judges gives None again (the one it ended on its reason), and every
-    look does nothing but the tick looks (:attr:`looks`: the surge monitor's, which runs
-    every tick). When in doubt (a guard or look without a rule, a rule that cannot say)
-    there is no calm and the tick walks.
+    while the inputs that change only on events are the same (:attr:`key`: the mode, its
+    reason, the operator's arm and the link's, the sub-states, the fix path's findings, the
+    configuration), ``t`` is before :attr:`until` (the earliest deadline of a timed guard: a
+    device's age, the lost-wall clock) and the continuous values watched are on the quiet
+    side (the standoff rules' ``x - 2 sigma_x`` within [:attr:`near_min`,
+    :attr:`near_max`], a credible wall as :attr:`credible`, the navigation devices' last
+    samples no older than when it was built), every guard the walk judges gives None again
+    (the one it ended on its reason), and every look does nothing but the tick looks
+    (:attr:`looks`: the surge monitor's, which runs every tick). When in doubt (a guard or
+    look without a rule, a rule that cannot say) there is no calm and the tick walks.
 
     Attributes
     ----------
@@ -345,7 +344,7 @@ QUIET: dict[str, Rule] = {}
 #: reason, while the calm's key and watches hold (inf for no deadline), None when it cannot
 #: say: the walk ends at the same place with no effect (``ModeLadder._calm_after``). The
 #: needs of that stage (and of that row's block), which the walk found giving a reason,
-#: need one too: they give None, and the walk would go past
+#: need one too (one giving None would take the walk past that place)
 STILL: dict[str, Rule] = {}
 #: the looks a calm tick still runs (their own state moves every tick: the surge monitor's
 #: window), by name: the engine's method ``method(t, est)`` that gives the look's news, None
