@@ -98,3 +98,51 @@ def test_a_quiet_run_with_a_gain_change_flies_its_steady_ticks_to_the_bits_of_th
     assert len(steady) == len(ladder)
     for a, b in zip(steady, ladder):
         assert a == b
+
+
+class LadderResultDropped(Engine):
+    """A wrapper of the ladder that drops whatever it returns (as a profiler or a bench's
+    timer may): the steady tick must not depend on the ladder's return value."""
+
+    def _update_mode(self, t, est):
+        super()._update_mode(t, est)
+
+
+class LawLeavesLook(Engine):
+    """A SERVOING law that does not run the look the ladder left it (a subclass's own law):
+    the tick must run it after the law."""
+
+    def _follow(self, est, *args, **kwargs):
+        look, self._look = self._look, None
+        try:
+            return super()._follow(est, *args, **kwargs)
+        finally:
+            self._look = look
+
+
+_STUCK = [{"kind": "thruster", "axis": "X", "mode": "stuck", "start_s": 0.5, "duration_s": 20.0}]
+
+
+def test_a_ladder_whose_result_a_wrapper_drops_still_sees_the_surge_fault_to_the_bit():
+    """The surge thruster stuck from 0.5 s: an engine whose ladder is wrapped by a caller that
+    drops its result flies every tick to the bits of the reference (the fault seen in the
+    same quiet tick, TOO NEAR's evasion and FAILSAFE at the same ticks)."""
+    wrapped = _fly(LadderResultDropped, _STUCK, 25.0, {})
+    ladder = _fly(LookInLadder, _STUCK, 25.0, {})
+    assert "TOO NEAR" in [r[1] for r in wrapped]
+    assert wrapped == ladder
+
+
+def test_a_look_the_law_leaves_is_run_by_the_tick_and_the_fault_seen_at_the_same_tick():
+    """The same fault under a law that leaves the look: the tick runs the monitor after the
+    law, so every mode change comes at the same tick with the same reason as the
+    reference's, and the monitor's state is the reference's every tick."""
+    left = _fly(LawLeavesLook, _STUCK, 25.0, {})
+    ladder = _fly(LookInLadder, _STUCK, 25.0, {})
+
+    def changes(rows):
+        return [(i, r[1], r[2]) for i, r in enumerate(rows) if i == 0 or rows[i - 1][1:3] != r[1:3]]
+    assert len(left) == len(ladder)
+    assert changes(left) == changes(ladder)
+    assert any(m == "TOO NEAR" for _, m, _ in changes(left))
+    assert [r[8] for r in left] == [r[8] for r in ladder]   # the monitor's state vector

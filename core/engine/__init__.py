@@ -37,7 +37,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from core.actuator_monitor import SurgeResponseMonitor
+from core.actuator_monitor import SurgeResponseMonitor, surge_step_sonar
 from core.control import SATURATION_FLAGS, NominalModel, WallFollower, thrust_sent
 from core.detect import WallDetector, WallFix, WallLine
 from core.fusion import ConsistencyMonitor, Estimate, WallEstimator
@@ -281,15 +281,17 @@ class Engine(ModeLadder, ControlLaws, Perception, LostWall, Evasion, Ident, Watc
         est = fu.propagate(t)
         self.estimate = est
         # a quiet tick of eqs. 7-8 on the estimate leaves its surge look to its law's
-        # compiled call (ModeLadder._update_mode; ControlLaws._follow runs it, _look)
-        look = self._update_mode(t, est)
+        # compiled call (ModeLadder._update_mode sets _look; ControlLaws._follow runs it)
+        self._update_mode(t, est)
         # whether this tick's thrust is sent: judged once, before the law (which changes
         # neither the mode nor the arm), so that the law's compiled call can take the tick
         # into the tuning journal as it is sent (_follow; it then sets _journal_t NaN); judged
         # again by the law when a look it ran had news the ladder walked on (_thrust_on)
-        self._journal_t, self._thrust_on, self._look = t, self._thrust_is_on(), look
+        self._journal_t, self._thrust_on = t, self._thrust_is_on()
         try:
             tau = self._control(est)
+            if self._look is not None:   # a look the law left (a law not _follow's)
+                tau = self._run_left_look(t, est, tau)
             taken = self._journal_t != self._journal_t   # (NaN: the law took the tick)
         finally:   # (only within the tick's law, also when it raises)
             self._journal_t, self._look = _NAN, None
@@ -351,6 +353,19 @@ class Engine(ModeLadder, ControlLaws, Perception, LostWall, Evasion, Ident, Watc
         mode = ms.mode
         return False if (not (ms.operator_armed and self.link.armed) or mode == DISARMED or (
             mode == FAILSAFE and ms.failsafe.keep_clear != "hold")) else True
+
+    def _run_left_look(self, t: float, est: Estimate, tau: np.ndarray) -> np.ndarray:
+        """The surge look a quiet tick left to its law (``_look``) when the law did not run
+        it: the monitor's step now, as the ladder runs it; on its news the tick walks, its
+        thrust is judged again and the law of the mode the ladder left flies. Returns the
+        tick's tau (4,)."""
+        look, self._look = self._look, None
+        news = self._surge_news(surge_step_sonar(*look), look)
+        if news is None:
+            return tau
+        self._walk_on_news(t, est, None, "watch_surge", news)
+        self._thrust_on = self._thrust_is_on()
+        return self._control(est)
 
     def note_overrun(self) -> None:
         """Called by a real-time driver that missed a deadline."""

@@ -185,7 +185,7 @@ class ModeLadder:
         plans[mode] = tuple(plan)
         return walk
 
-    def _update_mode(self, t: float, est: Estimate) -> tuple | None:
+    def _update_mode(self, t: float, est: Estimate) -> None:
         """The tick's ladder: the link health check (also while disarmed: stale alerts), then
         the walked stages' rows of :attr:`mode_table` in order, until one ends it: the
         mode's walk (:meth:`_walk`) until a row is taken, the rest after it in the mode it
@@ -194,11 +194,14 @@ class ModeLadder:
         tick looks instead (the surge monitor's); news from one of them, and the tick
         walks (the look not run again).
 
-        Returns the surge look's arguments (``Evasion._surge_look``) when a quiet tick
-        leaves its one look, the surge monitor's on a fresh DVL velocity, to its law, eqs.
-        7-8 on the estimate (the engine's tick hands them to ``ControlLaws._follow``, which
-        runs the look and the law in one compiled call, and walks on the look's news before
-        any law; :attr:`steady_ticks`); else None (the look run here, or a walk)."""
+        A quiet tick that leaves its one look, the surge monitor's on a fresh DVL velocity,
+        to its law, eqs. 7-8 on the estimate, sets :attr:`_look` to the look's arguments
+        (``Evasion._surge_look``): ``ControlLaws._follow`` runs the look and the law in one
+        compiled call and walks on the look's news before any law (:attr:`steady_ticks`); a
+        look its law leaves, the engine's tick runs after it (``Engine._run_left_look``).
+        Else :attr:`_look` is None (the look run here, or a walk). It is set here, not
+        returned, so that no caller that drops a result can leave a tick unmonitored."""
+        self._look = None
         link_problem = None
         if t - self._health_t >= HEALTH_CHECK_S:
             self._health_t = t
@@ -226,17 +229,23 @@ class ModeLadder:
                         and self.control_laws[self.mode_state.mode] == "_follow"):
                     look = self._surge_look(t, est)
                     if look is not None:   # (else the monitor's own update: run here)
-                        return look
+                        self._look = look
+                        return
                 for name, look in looks:
                     news = look(t, est)
                     if news is not None:
-                        self._calm = None
-                        self._walk_tick(t, est, link_problem, {name: news})
-                        return None
-                return None
+                        self._walk_on_news(t, est, link_problem, name, news)
+                        return
+                return
             self._calm = None
         self._walk_tick(t, est, link_problem, None)
-        return None
+
+    def _walk_on_news(self, t: float, est: Estimate, link_problem: str | None, name: str,
+                      news: str) -> None:
+        """A quiet tick's look ``name`` had ``news``: the calm dropped and the tick walks, the
+        news handed over (``Situation.looked``: the look not judged twice)."""
+        self._calm = None
+        self._walk_tick(t, est, link_problem, {name: news})
 
     def _walk_tick(self, t: float, est: Estimate, link_problem: str | None,
                    looked: dict | None) -> None:

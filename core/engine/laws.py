@@ -132,8 +132,7 @@ class ControlLaws:
         if type(out) is int:   # the look's news, judged before any law
             news = self._surge_news(out, look)
             if news is not None:   # (as ModeLadder._update_mode on a tick look's news)
-                self._calm = None
-                self._walk_tick(self.t, est, None, {"watch_surge": news})
+                self._walk_on_news(self.t, est, None, "watch_surge", news)
                 self._thrust_on = self._thrust_is_on()
             return self._control(est)
         if seg is not None:
