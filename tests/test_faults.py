@@ -219,3 +219,55 @@ def test_a_sample_passes_a_fault_of_another_device_as_it_is_and_one_of_its_own_j
         assert list(map(repr, got)) == list(map(repr, want)) and inj.stats == ref.stats, kind
         assert inj.rng.random() == ref.rng.random(), kind
         assert list(map(repr, got)) != list(map(repr, batch)), f"{kind}: the fault changed nothing"
+
+
+class _RecordingSimulatorStandIn:
+    """A recording stand-in for the simulator (FaultInjector.before_step's side of it): the
+    world's current, and every set_current / set_thruster_fault call with its time."""
+
+    def __init__(self, current):
+        from types import SimpleNamespace
+        self.world = SimpleNamespace(current=current)
+        self.t = 0.0
+        self.calls: list = []
+
+    def set_current(self, current_ned=None) -> None:
+        self.calls.append(("set_current", self.t, None if current_ned is None else current_ned.tolist()))
+
+    def set_thruster_fault(self, *args) -> None:
+        self.calls.append(("set_thruster_fault", self.t, args))
+
+
+def test_current_surges_set_the_current_at_each_start_again_for_an_adjacent_one_and_clear_it_at_the_end():
+    """Stepped at 50 Hz through a surge, a distinct surge starting where it ends, a gap and a
+    third surge, before_step sets the simulator's current (the world's plus each surge's speed
+    towards its direction) at each surge's start, again where the adjacent one takes over,
+    clears it (None: back to the world's) at each end, and calls nothing between."""
+    import math
+
+    import numpy as np
+
+    from sim.faults import FaultInjector
+    from sim.world import Current
+    faults = parse_faults([
+        {"kind": "current_surge", "start_s": 10.0, "duration_s": 5.0, "speed_mps": 0.2, "direction_deg": 0.0},
+        {"kind": "current_surge", "start_s": 15.0, "duration_s": 5.0, "speed_mps": 0.5, "direction_deg": 90.0},
+        {"kind": "current_surge", "start_s": 30.0, "duration_s": 5.0, "speed_mps": 0.3, "direction_deg": 180.0}],
+        60.0)
+    base = Current(0.1, 45.0)
+    sim = _RecordingSimulatorStandIn(base)
+    inj = FaultInjector(faults, np.random.default_rng(0))
+    for k in range(40 * 50):
+        sim.t = k / 50
+        inj.before_step(sim, sim.t)
+    b = 0.1 * math.sqrt(0.5)
+
+    def with_surge(speed, deg):
+        a = math.radians(deg)
+        return pytest.approx([b + speed * math.cos(a), b + speed * math.sin(a), 0.0], abs=1e-12)
+    # (no thruster fault: the thrusters' cleared once, at the first step)
+    assert sim.calls[0] == ("set_thruster_fault", 0.0, ())
+    got = sim.calls[1:]
+    assert [(name, t) for name, t, _ in got] == [("set_current", t) for t in (10.0, 15.0, 20.0, 30.0, 35.0)]
+    assert [v for _, _, v in got] == [with_surge(0.2, 0.0), with_surge(0.5, 90.0), None,
+                                      with_surge(0.3, 180.0), None]
