@@ -79,7 +79,7 @@ def count_times_nb(t, dev, times, rows, newest, measure, cutoff, now, span, rate
         Each time's device (its row in :data:`DEVICES`); -1: skipped.
     times : ndarray (D, cap), float64
         The devices' times: row d's are ``times[d, lo:hi]``. The caller leaves room for every
-        time held and new (a full row is moved to its front).
+        time held and new (a full row is moved to its front; one with no room: -1).
     rows : ndarray (D, 4), int64
         Each device's lo, hi, a newest time taken (0/1), out of order (0/1); updated.
     newest : ndarray (D,), float64
@@ -94,7 +94,8 @@ def count_times_nb(t, dev, times, rows, newest, measure, cutoff, now, span, rate
     Returns
     -------
     int
-        The times the rows hold.
+        The times the rows hold; -1 if a device's row is full (no room for a new time: the
+        times before it in ``t`` are counted, the rest not).
     """
     cap = times.shape[1]
     thr = rows.shape[0] - 1             # (the commands': the last row, _THRUSTERS)
@@ -106,6 +107,8 @@ def count_times_nb(t, dev, times, rows, newest, measure, cutoff, now, span, rate
         hi = rows[d, 1]
         if hi == cap:                   # the row moved to its front
             lo = rows[d, 0]
+            if lo == 0:                 # no room (the caller did not widen the rows)
+                return -1
             for j in range(hi - lo):
                 times[d, j] = times[d, lo + j]
             hi -= lo
@@ -270,11 +273,15 @@ class SimLink:
             self._grow(self._held + n + m)
         if now == now:
             span = min(window_s, now) if now > 0 else 0.0
-            self._held = count_times_nb(t, dev, self._times_buf, self._rows, self._newest,
-                                        True, now - window_s, now, span, self._rate_age)
+            held = count_times_nb(t, dev, self._times_buf, self._rows, self._newest,
+                                  True, now - window_s, now, span, self._rate_age)
         else:
-            self._held = count_times_nb(t, dev, self._times_buf, self._rows, self._newest,
-                                        False, 0.0, 0.0, 0.0, self._rate_age)
+            held = count_times_nb(t, dev, self._times_buf, self._rows, self._newest,
+                                  False, 0.0, 0.0, 0.0, self._rate_age)
+        if held < 0:
+            raise RuntimeError(f"link health: a device's row of times is full "
+                               f"({self._times_buf.shape[1]} times; not widened for {n + m} new)")
+        self._held = held
 
     def _grow(self, need: int) -> None:
         """The times' rows widened to hold at least ``need`` times each, every row's times

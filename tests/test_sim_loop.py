@@ -204,6 +204,38 @@ def test_link_health_after_16_s_unasked_then_every_few_ticks_is_the_reference_wi
     assert link._times_buf.shape[1] > 512 and 1 in moved and link._unsorted == {"gyro"}
 
 
+def test_a_time_with_no_room_in_its_row_is_refused_by_the_count_and_the_link_says_so():
+    """The compiled count writes a time only where its device's row has room: a full row
+    whose times start at its front (the caller did not widen it) returns -1 and is left as it
+    was, one with times cut from its front moves them there and takes the time; a link whose
+    rows are not widened (its _grow a no-op stand-in) raises on health, naming the full row,
+    instead of writing past it."""
+    from sim.link import DEVICES, count_times_nb
+    D = len(DEVICES)
+    times = np.zeros((D, 4))
+    times[1] = [0.0, 1.0, 2.0, 3.0]
+    rows = np.zeros((D, 4), np.int64)
+    rows[1] = (0, 4, 1, 0)
+    newest = np.full(D, -math.inf)
+    newest[1] = 3.0
+    rate_age = np.empty((2, D))
+    args = (times, rows, newest, False, 0.0, 0.0, 0.0, rate_age)
+    assert count_times_nb(np.array([5.0]), np.array([1], np.intp), *args) == -1
+    assert times[1].tolist() == [0.0, 1.0, 2.0, 3.0] and rows[1].tolist() == [0, 4, 1, 0]
+    assert newest[1] == 3.0
+    rows[1, 0] = 1                                      # the first time cut: room at the front
+    assert count_times_nb(np.array([5.0]), np.array([1], np.intp), *args) == 4
+    assert times[1].tolist() == [1.0, 2.0, 3.0, 5.0] and rows[1].tolist() == [0, 4, 1, 0]
+
+    sim, link, _ = build(parse_scenario(PAPER_WAVES, "t", "t.toml"), 5)
+    link._grow = lambda need: None                      # a stand-in that never widens
+    for _ in range(300):                                # 6 s: more gyro times than a row's 512
+        link.advance(0.02)
+        link.poll()
+    with pytest.raises(RuntimeError, match=r"link health: a device's row of times is full \(512 times"):
+        link.health()
+
+
 def test_hull_contact_is_only_found_within_the_hulls_reach_of_an_obstacle():
     """Where the simulator skips the contact test (CO further than the hull's reach from
     every wall's face plane and post) hull_contact finds nothing, on 8000 random poses
