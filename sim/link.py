@@ -257,18 +257,22 @@ class SimLink:
         """Each device's sample times and newest time from the samples not yet counted, and
         the commands' times, in one compiled pass (:func:`count_times_nb`); given ``now``,
         also each device's rate and age over ``window_s`` into ``_rate_age`` (:meth:`health`).
-        A sample's device is its type's (:data:`DEVICE_OF`; a type of no device is skipped)."""
+        A sample's device is its type's (:data:`DEVICE_OF`; a type of no device is skipped,
+        whatever its ``t``). The batches are taken before they are counted: one that raises
+        is not counted again."""
         uncounted, tau_times = self._uncounted, self._tau_times
         items = list(_chain(*uncounted)) if len(uncounted) != 1 else uncounted[0]
         n, m = len(items), len(tau_times)
         dev = np.fromiter(_chain(map(_DEVICE_INDEX.__getitem__, map(type, items)),
                                  _repeat(_THRUSTERS, m)), np.intp, n + m)
+        self._uncounted, self._tau_times = [], []
         try:
             t = np.fromiter(_chain(map(_get_t, items), tau_times), float, n + m)
-        except AttributeError:          # (an object of no device, without a time: skipped)
-            t = np.fromiter(_chain([getattr(s, "t", math.nan) for s in items], tau_times),
-                            float, n + m)
-        self._uncounted, self._tau_times = [], []
+        except (AttributeError, TypeError, ValueError):
+            # an object of no device (skipped) without a time, or with one not a number (an
+            # object: TypeError; a string: ValueError): NaN taken for every item of no device
+            t = np.fromiter(_chain([s.t if d >= 0 else math.nan for s, d in zip(items, dev.tolist())],
+                                   tau_times), float, n + m)
         if self._held + n + m > self._times_buf.shape[1]:   # room for every time held and new
             self._grow(self._held + n + m)
         if now == now:

@@ -204,6 +204,39 @@ def test_link_health_after_16_s_unasked_then_every_few_ticks_is_the_reference_wi
     assert link._times_buf.shape[1] > 512 and 1 in moved and link._unsorted == {"gyro"}
 
 
+class _NoDeviceOddTime:
+    """A message of no device whose ``t`` is not a float (None, a string, an object, a list)."""
+
+    def __init__(self, t):
+        self.t = t
+
+
+def test_link_health_skips_messages_of_no_device_whose_time_is_not_a_number():
+    """Messages of no device whose time is an object (numpy's TypeError), a string or a list
+    (its ValueError) or None, in batches of samples and commands: every health asked after them, and after the next batches, is the one sample at
+    a time reference's (they are counted nowhere), and the core gets them as they came."""
+    sim, link, _ = build(parse_scenario(PAPER_WAVES, "t", "t.toml"), 6)
+    sim.arm()
+    ref = _DequeHealth(link.window_s)
+    tau = np.array([15.0, 0.0, 2.0, 0.0])
+    odd = {50: [_NoDeviceOddTime(object())], 120: [_NoDeviceOddTime("noon"), _NoDevice()],
+           121: [_NoDeviceOddTime(None), _NoDeviceOddTime([1.0])]}
+    for k in range(300):
+        sim._out.extend(odd.get(k, ()))
+        link.advance(0.02)
+        link.send_tau(tau)
+        ref.add("thrusters", sim.t)
+        got = link.poll()
+        assert [s for s in got if type(s) in (_NoDevice, _NoDeviceOddTime)] == odd.get(k, [])
+        for s in got:
+            if type(s) not in (_NoDevice, _NoDeviceOddTime):
+                ref.add(DEVICE_OF[type(s)], s.t)
+        if k in odd or k in (51, 122) or k % 25 == 0:
+            h = link.health()
+            for name, (rate, age) in ref.rows(sim.t).items():
+                assert (h[name].rate_hz, h[name].age_s) == (rate, age), (k, name)
+
+
 def test_a_time_with_no_room_in_its_row_is_refused_by_the_count_and_the_link_says_so():
     """The compiled count writes a time only where its device's row has room: a full row
     whose times start at its front (the caller did not widen it) returns -1 and is left as it
