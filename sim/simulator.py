@@ -393,8 +393,8 @@ class Simulator:
     @property
     def state_view(self) -> np.ndarray:
         """:attr:`state` read in place: a read-only view (12,) of the simulator's own state,
-        which changes as it steps (copy it to keep it; ``sonarservo run`` writes it into its
-        rows each tick without a copy between)."""
+        which changes as it steps (copy it to keep it; ``sonarservo run`` takes its values
+        each tick as a list, ``tolist()``, without an array copy of its own)."""
         return self._state_view
 
     @property

@@ -248,7 +248,7 @@ def _run(scenario: Any, seed: int | None, duration: float | None, record: str | 
     ring = np.empty((ROW_BLOCK + POSES, 12))
     ring_t = np.empty(ROW_BLOCK + POSES)
     cur = [0, 0, 0, 0]
-    x_live = simulator.state_view   # the simulator's state, read in place (no copy a tick)
+    x_live = simulator.state_view   # the simulator's state in place: its values taken each tick (tolist)
     faces = np.array([wall_face(w) for w in walls]).reshape(-1, 4)
     normals = np.array([math.radians(w.normal_deg) for w in walls])
     normals_f = normals.tolist()
