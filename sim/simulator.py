@@ -49,8 +49,10 @@ from sim.waves import WaveComponents
 from sim.world import HULL_HALF_AXIS_M, HULL_RADIUS_M, World, _face, hull_contact
 
 RNG_STREAMS = ("waves", "sonar", "navigation", "scatter", "outliers")
-if ACTUATED != (0, 1, 2, 5):     # Simulator.set_tau writes X, Y, Z, N at these places of tau6
-    raise ImportError(f"sim.simulator: set_tau assumes the actuated axes X, Y, Z, N, not {ACTUATED}")
+# clip_command_nb and Simulator._settle write X, Y, Z, N at these places of tau6
+if ACTUATED != (0, 1, 2, 5):
+    raise ImportError(f"sim.simulator: clip_command_nb and Simulator._settle assume the actuated "
+                      f"axes X, Y, Z, N, not {ACTUATED}")
 
 
 @dataclasses.dataclass(frozen=True)
