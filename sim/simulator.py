@@ -49,10 +49,10 @@ from sim.waves import WaveComponents
 from sim.world import HULL_HALF_AXIS_M, HULL_RADIUS_M, World, _face, hull_contact
 
 RNG_STREAMS = ("waves", "sonar", "navigation", "scatter", "outliers")
-# clip_command_nb and Simulator._settle write X, Y, Z, N at these places of tau6
+# clip_command_nb writes X, Y, Z, N at these places of tau6, written out (Simulator._settle
+# writes its shaped thrust at ACTUATED's)
 if ACTUATED != (0, 1, 2, 5):
-    raise ImportError(f"sim.simulator: clip_command_nb and Simulator._settle assume the actuated "
-                      f"axes X, Y, Z, N, not {ACTUATED}")
+    raise ImportError(f"sim.simulator: clip_command_nb assumes the actuated axes X, Y, Z, N, not {ACTUATED}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -501,10 +501,10 @@ class Simulator:
             return
         # the command waits in cmd: clip_command_nb clips and holds it, in the compiled step
         # before its ticks (step_ticks_nb) or here with the thrusters' shape or a fault
-        cmd[0] = X
-        cmd[1] = Y
-        cmd[2] = Z
-        cmd[3] = N
+        cmd[_C_IN] = X
+        cmd[_C_IN + 1] = Y
+        cmd[_C_IN + 2] = Z
+        cmd[_C_IN + 3] = N
         cmd[_C_NEW] = 1.0
         if not self._thr_ideal or self._thr_fault is not None:
             self._settle()
@@ -526,7 +526,7 @@ class Simulator:
         if self._thr_fault is not None:
             gain, stuck, value = self._thr_fault
             act = np.where(stuck, value, act * gain)
-        tau6[0], tau6[1], tau6[2], tau6[5] = act.tolist()
+        tau6[list(ACTUATED)] = act
 
     # ------------------------------------------------------------------ faults (sim.faults)
     def set_thruster_fault(self, gain=None, stuck=None, value=None) -> None:
