@@ -111,8 +111,9 @@ def test_a_command_held_in_the_compiled_step_is_numpys_clip_and_the_run_of_one_s
     compiled step (sim.simulator.clip_command_nb in step_ticks_nb): the held command and the
     saturation flags are numpy's np.clip of it and |tau| > tau_max (within, at and beyond each
     axis's bound, -0.0), read before or after the step; 400 steps in a current give
-    the states and samples, bit for bit, of a simulator that shapes every command at once in
-    Python (a thruster fault of gain 1 on every axis); a command refused keeps the one waiting;
+    the states and samples, bit for bit, of a simulator that clips and shapes every command at
+    once in set_tau (the clip called from Python, Simulator._settle: a thruster fault of gain 1
+    on every axis); a command refused keeps the one waiting;
     disarmed between a command and the step, zero thrust."""
     world = World((), 40.0, current=Current(0.3, 45.0))
 
@@ -134,7 +135,7 @@ def test_a_command_held_in_the_compiled_step_is_numpys_clip_and_the_run_of_one_s
             tau[(i + 1) % 4] = -0.0
         fast.set_tau(tau)
         shaped.set_tau(tau)
-        if i % 3 == 0:                                   # read before the step (Python's clip)
+        if i % 3 == 0:                    # read before the step (the clip called from Python: _settle)
             assert fast.tau_command.tolist() == np.clip(tau, -tau_max, tau_max).tolist()
         fast.step(2)
         shaped.step(2)
