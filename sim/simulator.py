@@ -481,8 +481,11 @@ class Simulator:
         Saturated per axis to ``tau_max`` before integration, then shaped by
         :attr:`thrusters`; ignored (zero) while disarmed. Checked here; with the ideal
         thrusters and no fault it waits in the simulator's command array and is clipped and
-        held in the next step's compiled call (:func:`clip_command_nb`), or at once when
-        something reads it (:attr:`tau_command`, :attr:`saturated`, :attr:`thrust_target`).
+        held in the next step's compiled call (:func:`clip_command_nb`), or at once
+        (:meth:`_settle`) when something reads it or what it drives (:attr:`tau_command`,
+        :attr:`saturated`, :attr:`thrust_target`, :attr:`nu_dot`, :attr:`thrust` without a
+        thruster lag), when :meth:`set_thruster_fault` is called, or by a step that is not the
+        compiled call.
 
         Raises
         ------
