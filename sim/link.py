@@ -51,8 +51,10 @@ _get_t = attrgetter("t")
 _ZEROS = (0,) * len(DEVICES)            # (no decode errors on a simulated link)
 #: each device's room for times at first (grown as needed: :meth:`SimLink._grow`)
 _TIMES_CAP = 512
-#: batches of samples (or commands) left for :meth:`SimLink.health` to count before they are
-#: counted anyway (a link whose health nobody asks keeps no more than this)
+#: batches of samples (or commands' times) left for :meth:`SimLink.health` to count before
+#: they are counted anyway: it bounds the batches waiting, not the times held (only health
+#: cuts the window's old times: until it is asked the rows are widened to hold every time,
+#: :meth:`SimLink._grow`)
 _UNCOUNTED_MAX = 1000
 
 
