@@ -51,8 +51,10 @@ _get_t = attrgetter("t")
 _ZEROS = (0,) * len(DEVICES)            # (no decode errors on a simulated link)
 #: each device's room for times at first (grown as needed: :meth:`SimLink._grow`)
 _TIMES_CAP = 512
-#: batches of samples (or commands) left for :meth:`SimLink.health` to count before they are
-#: counted anyway (a link whose health nobody asks keeps no more than this)
+#: batches of samples (or commands' times) left for :meth:`SimLink.health` to count before
+#: they are counted anyway: it bounds the batches waiting, not the times held (only health
+#: cuts the window's old times: until it is asked the rows are widened to hold every time,
+#: :meth:`SimLink._grow`)
 _UNCOUNTED_MAX = 1000
 
 
@@ -79,7 +81,7 @@ def count_times_nb(t, dev, times, rows, newest, measure, cutoff, now, span, rate
         Each time's device (its row in :data:`DEVICES`); -1: skipped.
     times : ndarray (D, cap), float64
         The devices' times: row d's are ``times[d, lo:hi]``. The caller leaves room for every
-        time held and new (a full row is moved to its front).
+        time held and new (a full row is moved to its front; one with no room: -1).
     rows : ndarray (D, 4), int64
         Each device's lo, hi, a newest time taken (0/1), out of order (0/1); updated.
     newest : ndarray (D,), float64
@@ -94,7 +96,8 @@ def count_times_nb(t, dev, times, rows, newest, measure, cutoff, now, span, rate
     Returns
     -------
     int
-        The times the rows hold.
+        The times the rows hold; -1 if a device's row is full (no room for a new time: the
+        times before it in ``t`` are counted, the rest not).
     """
     cap = times.shape[1]
     thr = rows.shape[0] - 1             # (the commands': the last row, _THRUSTERS)
@@ -106,6 +109,8 @@ def count_times_nb(t, dev, times, rows, newest, measure, cutoff, now, span, rate
         hi = rows[d, 1]
         if hi == cap:                   # the row moved to its front
             lo = rows[d, 0]
+            if lo == 0:                 # no room (the caller did not widen the rows)
+                return -1
             for j in range(hi - lo):
                 times[d, j] = times[d, lo + j]
             hi -= lo
@@ -254,27 +259,35 @@ class SimLink:
         """Each device's sample times and newest time from the samples not yet counted, and
         the commands' times, in one compiled pass (:func:`count_times_nb`); given ``now``,
         also each device's rate and age over ``window_s`` into ``_rate_age`` (:meth:`health`).
-        A sample's device is its type's (:data:`DEVICE_OF`; a type of no device is skipped)."""
+        A sample's device is its type's (:data:`DEVICE_OF`; a type of no device is skipped,
+        whatever its ``t``). The batches are taken before they are counted: one that raises
+        is not counted again."""
         uncounted, tau_times = self._uncounted, self._tau_times
         items = list(_chain(*uncounted)) if len(uncounted) != 1 else uncounted[0]
         n, m = len(items), len(tau_times)
         dev = np.fromiter(_chain(map(_DEVICE_INDEX.__getitem__, map(type, items)),
                                  _repeat(_THRUSTERS, m)), np.intp, n + m)
+        self._uncounted, self._tau_times = [], []
         try:
             t = np.fromiter(_chain(map(_get_t, items), tau_times), float, n + m)
-        except AttributeError:          # (an object of no device, without a time: skipped)
-            t = np.fromiter(_chain([getattr(s, "t", math.nan) for s in items], tau_times),
-                            float, n + m)
-        self._uncounted, self._tau_times = [], []
+        except (AttributeError, TypeError, ValueError):
+            # an object of no device (skipped) without a time, or with one not a number (an
+            # object: TypeError; a string: ValueError): NaN taken for every item of no device
+            t = np.fromiter(_chain([s.t if d >= 0 else math.nan for s, d in zip(items, dev.tolist())],
+                                   tau_times), float, n + m)
         if self._held + n + m > self._times_buf.shape[1]:   # room for every time held and new
             self._grow(self._held + n + m)
         if now == now:
             span = min(window_s, now) if now > 0 else 0.0
-            self._held = count_times_nb(t, dev, self._times_buf, self._rows, self._newest,
-                                        True, now - window_s, now, span, self._rate_age)
+            held = count_times_nb(t, dev, self._times_buf, self._rows, self._newest,
+                                  True, now - window_s, now, span, self._rate_age)
         else:
-            self._held = count_times_nb(t, dev, self._times_buf, self._rows, self._newest,
-                                        False, 0.0, 0.0, 0.0, self._rate_age)
+            held = count_times_nb(t, dev, self._times_buf, self._rows, self._newest,
+                                  False, 0.0, 0.0, 0.0, self._rate_age)
+        if held < 0:
+            raise RuntimeError(f"link health: a device's row of times is full "
+                               f"({self._times_buf.shape[1]} times; not widened for {n + m} new)")
+        self._held = held
 
     def _grow(self, need: int) -> None:
         """The times' rows widened to hold at least ``need`` times each, every row's times

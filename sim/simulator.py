@@ -49,8 +49,10 @@ from sim.waves import WaveComponents
 from sim.world import HULL_HALF_AXIS_M, HULL_RADIUS_M, World, _face, hull_contact
 
 RNG_STREAMS = ("waves", "sonar", "navigation", "scatter", "outliers")
-if ACTUATED != (0, 1, 2, 5):     # Simulator.set_tau writes X, Y, Z, N at these places of tau6
-    raise ImportError(f"sim.simulator: set_tau assumes the actuated axes X, Y, Z, N, not {ACTUATED}")
+# clip_command_nb writes X, Y, Z, N at these places of tau6, written out (Simulator._settle
+# writes its shaped thrust at ACTUATED's)
+if ACTUATED != (0, 1, 2, 5):
+    raise ImportError(f"sim.simulator: clip_command_nb assumes the actuated axes X, Y, Z, N, not {ACTUATED}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -393,8 +395,8 @@ class Simulator:
     @property
     def state_view(self) -> np.ndarray:
         """:attr:`state` read in place: a read-only view (12,) of the simulator's own state,
-        which changes as it steps (copy it to keep it; ``sonarservo run`` writes it into its
-        rows each tick without a copy between)."""
+        which changes as it steps (copy it to keep it; ``sonarservo run`` takes its values
+        each tick as a list, ``tolist()``, without an array copy of its own)."""
         return self._state_view
 
     @property
@@ -479,8 +481,11 @@ class Simulator:
         Saturated per axis to ``tau_max`` before integration, then shaped by
         :attr:`thrusters`; ignored (zero) while disarmed. Checked here; with the ideal
         thrusters and no fault it waits in the simulator's command array and is clipped and
-        held in the next step's compiled call (:func:`clip_command_nb`), or at once when
-        something reads it (:attr:`tau_command`, :attr:`saturated`, :attr:`thrust_target`).
+        held in the next step's compiled call (:func:`clip_command_nb`), or at once
+        (:meth:`_settle`) when something reads it or what it drives (:attr:`tau_command`,
+        :attr:`saturated`, :attr:`thrust_target`, :attr:`nu_dot`, :attr:`thrust` without a
+        thruster lag), when :meth:`set_thruster_fault` is called, or by a step that is not the
+        compiled call.
 
         Raises
         ------
@@ -499,10 +504,10 @@ class Simulator:
             return
         # the command waits in cmd: clip_command_nb clips and holds it, in the compiled step
         # before its ticks (step_ticks_nb) or here with the thrusters' shape or a fault
-        cmd[0] = X
-        cmd[1] = Y
-        cmd[2] = Z
-        cmd[3] = N
+        cmd[_C_IN] = X
+        cmd[_C_IN + 1] = Y
+        cmd[_C_IN + 2] = Z
+        cmd[_C_IN + 3] = N
         cmd[_C_NEW] = 1.0
         if not self._thr_ideal or self._thr_fault is not None:
             self._settle()
@@ -524,7 +529,7 @@ class Simulator:
         if self._thr_fault is not None:
             gain, stuck, value = self._thr_fault
             act = np.where(stuck, value, act * gain)
-        tau6[0], tau6[1], tau6[2], tau6[5] = act.tolist()
+        tau6[list(ACTUATED)] = act
 
     # ------------------------------------------------------------------ faults (sim.faults)
     def set_thruster_fault(self, gain=None, stuck=None, value=None) -> None:
