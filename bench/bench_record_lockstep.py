@@ -67,7 +67,7 @@ def read(n):
         buf += got
     return buf
 n = struct.unpack("<Q", read(8))[0]
-path, frame_every, max_frames, flush_s, lock_fd, ring_fd, size = pickle.loads(read(n))
+*_, lock_fd, ring_fd, size = pickle.loads(read(n))   # (the path, frame_every, ... first)
 mm = mmap.mmap(ring_fd, 64 + size)
 struct.pack_into("<q", mm, 0, 1 << 62)
 while fin.read(1 << 20):

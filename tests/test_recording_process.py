@@ -197,7 +197,7 @@ def test_a_parent_gone_before_the_child_is_ready_still_gets_a_finished_file(tmp_
     from pathlib import Path
     from core.recording import process
     from core.recording.recover import RecordingLock
-    from core.recording.writer import FLUSH_S, MAX_PENDING_FRAMES
+    from core.recording.writer import FLUSH_S, MAX_PENDING_FRAMES, software_version
     root = Path(__file__).resolve().parents[1]
     path = tmp_path / "short.mcap"
     lock = RecordingLock(str(path))
@@ -206,7 +206,8 @@ def test_a_parent_gone_before_the_child_is_ready_still_gets_a_finished_file(tmp_
                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env, cwd=root,
                              pass_fds=(lock._fd,))
     child.stdout.close()   # the parent's end of the child's reports: nobody reads them any more
-    process._send(child.stdin.fileno(), (str(path), 1, MAX_PENDING_FRAMES, FLUSH_S, lock._fd))
+    process._send(child.stdin.fileno(), (str(path), 1, MAX_PENDING_FRAMES, FLUSH_S,
+                                                 software_version()["sonarservo"], lock._fd))
     os.close(lock._fd)
     lock._fd = None
     child.stdin.close()    # and its run is over: the end of the pipe

@@ -351,7 +351,7 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
 
     def __init__(self, path: str | Path, frame_every: int = 1, max_pending_frames: int | None = None,
                  flush_s: float | None = None) -> None:
-        from core.recording.writer import FLUSH_S, MAX_PENDING_FRAMES
+        from core.recording.writer import FLUSH_S, MAX_PENDING_FRAMES, software_version
         self.path = str(path)
         if int(frame_every) < 0:
             raise ValueError(f"frame_every: {frame_every} must be >= 0 (0 = no frames)")
@@ -380,8 +380,11 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
             raise
         self._out = self._proc.stdin.fileno()
         _widen(self._out)
+        # the software's version handed over (the child would look it up again: ~20 ms of its
+        # start-up in importlib.metadata)
         _send(self._out, (self.path, self.frame_every, self.max_pending_frames,
-                          FLUSH_S if flush_s is None else float(flush_s), lock._fd, ring_fd, RING_BYTES))
+                          FLUSH_S if flush_s is None else float(flush_s), software_version()["sonarservo"],
+                          lock._fd, ring_fd, RING_BYTES))
         os.close(lock._fd)          # the child's copy holds the lock
         lock._fd = None
         os.close(ring_fd)           # (the mapping stays)
@@ -867,7 +870,9 @@ def _child() -> int:
     # the pipe unbuffered: what select says is there is all there is (no read-ahead hidden in
     # a buffer), so the wait below for the next batch can time out to close a chunk
     fin, out = sys.stdin.buffer.raw, sys.stdout.buffer.fileno()
-    path, frame_every, max_frames, flush_s, lock_fd, *shared = _recv(fin)
+    path, frame_every, max_frames, flush_s, version, lock_fd, *shared = _recv(fin)
+    from core.recording import writer
+    writer._SONARSERVO_VERSION = version   # the parent's: the same installation
     try:
         rec = _ChildRecorder(path, frame_every=frame_every, max_pending_frames=max_frames,
                              flush_s=flush_s, lossless=True, lock=RecordingLock.adopt(path, lock_fd))
@@ -1292,4 +1297,10 @@ if __name__ == "__main__":
     # the module's own code, not this ``__main__`` copy of it: what the parent pickles names
     # core.recording.process's classes (a frame's pixels in the ring, :class:`_PixelsInRing`)
     from core.recording.process import _child as _main
-    raise SystemExit(_main())
+    code = _main()
+    # the file finished and closed, the lock released, the last report written (os.write: no
+    # buffer of ours holds it): gone at once, without the interpreter's teardown (its modules'
+    # and objects' clean-up, ~70 ms of a recorded run's wall that the parent's close waited for)
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)

@@ -98,14 +98,21 @@ def frames_in(item: tuple) -> int:
     return frame_count(item[3]) if item[0] == "poll" else 0
 
 
+#: the sonarservo package's version, looked up once (``importlib.metadata``, ~20 ms) or handed
+#: over: the lockstep recorder's child is given its parent's (core.recording.process)
+_SONARSERVO_VERSION: str | None = None
+
+
 def software_version() -> dict:
     """The software that wrote a recording."""
-    try:
-        from importlib.metadata import version
-        ss = version("sonarservo")
-    except Exception:  # noqa: BLE001 - not installed: a source tree
-        ss = "unknown"
-    return {"sonarservo": ss, "python": platform.python_version(), "numpy": np.__version__}
+    global _SONARSERVO_VERSION
+    if _SONARSERVO_VERSION is None:
+        try:
+            from importlib.metadata import version
+            _SONARSERVO_VERSION = version("sonarservo")
+        except Exception:  # noqa: BLE001 - not installed: a source tree
+            _SONARSERVO_VERSION = "unknown"
+    return {"sonarservo": _SONARSERVO_VERSION, "python": platform.python_version(), "numpy": np.__version__}
 
 
 def start_config(engine: Any, source: dict | None, anchor: tuple[int, float], lossless: bool) -> dict:
