@@ -69,7 +69,7 @@ def capture(duration: float, path: str) -> None:
     popen = subprocess.Popen
 
     def child_here(cmd, *a, **kw):
-        if list(cmd[1:]) == ["-m", "core.recording.process"]:
+        if list(cmd[-2:]) == ["-m", "core.recording.process"]:
             cmd = [cmd[0], os.path.abspath(__file__), "--capture-child", path]
         return popen(cmd, *a, **kw)
     P.subprocess.Popen = child_here

@@ -80,7 +80,7 @@ def _idle_child():
     popen = P.subprocess.Popen
 
     def spawn(argv, *a, **kw):
-        if list(argv[1:]) == ["-m", "core.recording.process"]:
+        if list(argv[-2:]) == ["-m", "core.recording.process"]:
             argv = [argv[0], "-S", "-c", IDLE_CHILD]
         return popen(argv, *a, **kw)
     P.subprocess.Popen = spawn

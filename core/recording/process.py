@@ -312,6 +312,18 @@ def _built(record: dict | bytes) -> dict | bytes:
     return record
 
 
+def _child_path(root: str) -> str:
+    """The recorder's child's ``PYTHONPATH``: the source tree ``root`` first (its ``core``), then
+    every directory (or zip) on this process' ``sys.path`` (``PYTHONPATH``'s, the site-packages and what
+    their .pth files added): the child runs without ``site`` (``python -S``) and imports from the
+    same places as this process."""
+    dirs = [root]
+    for d in sys.path:
+        if d and d not in dirs and os.path.exists(d):
+            dirs.append(d)
+    return os.pathsep.join(dirs)
+
+
 def _probe(path: str) -> None:
     """ValueError with the writer's own reason if the file ``path`` cannot be written (the
     child opens it for good; a file that did not exist is not left behind)."""
@@ -368,10 +380,12 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
             ring_fd, self._ring = _shared_ring(RING_BYTES)
             root = str(Path(__file__).resolve().parents[2])
             env = dict(os.environ)
-            env["PYTHONPATH"] = os.pathsep.join([root, *([env["PYTHONPATH"]] if env.get("PYTHONPATH") else [])])
-            # not waited for: the child's start-up (its imports) runs beside the loop's first ticks
+            env["PYTHONPATH"] = _child_path(root)
+            # not waited for: the child's start-up (its imports) runs beside the loop's first ticks;
+            # without ``site`` (-S: its .pth files, the editable install's finder, ~25 ms of the
+            # child's CPU), the directories it would add, this process' own, on its path instead
             self._proc = subprocess.Popen(
-                [sys.executable, "-m", "core.recording.process"], stdin=subprocess.PIPE,
+                [sys.executable, "-S", "-m", "core.recording.process"], stdin=subprocess.PIPE,
                 stdout=subprocess.PIPE, env=env, cwd=root, pass_fds=(lock._fd, ring_fd))
         except BaseException:
             lock.release(finished=True)
