@@ -79,6 +79,9 @@ _perf_counter = time.perf_counter
 _ndarray, _contiguous = np.ndarray, np.ascontiguousarray
 #: the child reports its counters at least this often, s
 STATUS_S = 0.25
+#: the child has the disk take its file's pages (``os.fdatasync``, in a thread) each time this
+#: many more bytes are written, so that little is left for the close's ``fsync``
+SYNC_BYTES = 4 << 20
 #: the loop writes its ticks' and polls' numbers into the ring this many ticks at a time (one
 #: tick's at its end cost the loop 4-5x what it costs in a loop of them: the code and the
 #: values cold, among the tick's own) and then tells the child how far it wrote ...
@@ -958,6 +961,44 @@ class _ChildRecorder(_McapRecorder):
         self.engine_t = _EngineTime()
         super().__init__(*a, **kw)
         self._engine = self.engine_t
+        # the file's pages sent to the disk as the recording goes (``os.fdatasync`` in a thread
+        # of its own, the GIL released), so that the close's ``fsync`` has only the last ones
+        # left: with all of a 120 s image run's 37 MB still in the page cache it took ~150 ms
+        # of the recorded run's wall after the loop's end
+        self._synced = 0             # bytes written when the last fdatasync began
+        self._sync_error: OSError | None = None
+        self._sync_due = threading.Event()
+        self._sync_stop = False
+        self._syncer = threading.Thread(target=self._sync_loop, name="core-recorder-sync", daemon=True)
+        self._syncer.start()
+
+    def _sync_loop(self) -> None:
+        fd = self._fh.fileno()
+        while True:
+            self._sync_due.wait()
+            self._sync_due.clear()
+            if self._sync_stop:
+                return
+            try:
+                os.fdatasync(fd)
+            except OSError as exc:   # kept for the close: the file cannot be finished
+                self._sync_error = exc
+                return
+
+    def _after_batch(self) -> None:
+        super()._after_batch()
+        if self.bytes - self._synced >= SYNC_BYTES and not self._sync_due.is_set():
+            self._synced = self.bytes
+            self._sync_due.set()
+
+    def close(self) -> None:
+        if not self._closed:
+            self._sync_stop = True
+            self._sync_due.set()
+            self._syncer.join()
+            if self._sync_error is not None:   # (a later fsync would not report it again)
+                self._fail(self._sync_error, "sending it to the disk")
+        super().close()
 
     def feed(self, ns: int, item: tuple) -> None:
         """One item the parent's loop handed over at wall time ``ns``."""

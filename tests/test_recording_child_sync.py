@@ -1,0 +1,59 @@
+"""The recorder's child sends its file to the disk as it goes (``os.fdatasync`` in a thread,
+every ``SYNC_BYTES``), so that the close's ``fsync`` has little left: the file stays whole, and
+a disk error met on the way stops the recording unfinished, said at the close."""
+from __future__ import annotations
+
+import errno
+import os
+from pathlib import Path
+
+from core.recording import process as P
+from core.recording.reader import read_recording
+from test_recording_child_batch import _items
+
+
+def _write_batches(rec, items: list) -> int:
+    """``items`` written 20 at a time, each batch ended as the child ends one; messages count."""
+    rec._anchor = (1_800_000_000_000_000_000, 0.0)
+    rec.feed(None, ("encoded", items[0][0][2], [(*m, None) for m in items[0]]))
+    n = len(items[0])
+    for k in range(1, len(items), 20):
+        msgs, ends = [], []
+        for item in items[k:k + 20]:
+            msgs += item
+            ends.append(len(msgs))
+        rec.write_encoded(msgs, ends)
+        rec._after_batch()
+        n += len(msgs)
+    return n
+
+
+def test_the_childs_file_sent_to_the_disk_as_it_goes_is_finished_with_every_message(tmp_path, monkeypatch):
+    synced = []
+    real = os.fdatasync
+    monkeypatch.setattr(P, "SYNC_BYTES", 64 << 10)
+    monkeypatch.setattr(P.os, "fdatasync", lambda fd: (synced.append(fd), real(fd))[1])
+    rec = P._ChildRecorder(tmp_path / "synced.mcap", lossless=True, flush_s=0.0)
+    n = _write_batches(rec, _items(3, n=600))
+    rec.close()
+    assert rec.failure is None
+    assert len(synced) >= 3   # ~700 kB written: several 64 kB steps (one sync at a time)
+    got = read_recording(tmp_path / "synced.mcap")
+    assert got.finished
+    ours = {m[0] for item in _items(3, n=600) for m in item}
+    assert sum(m.topic in ours for m in got.messages) == n
+    assert not Path(str(tmp_path / "synced.mcap") + ".recording").exists()
+
+
+def test_a_disk_error_sending_the_childs_file_to_the_disk_stops_it_unfinished_and_says_so(tmp_path, monkeypatch):
+    def failing(fd):   # a disk that fails (a stand-in: none here does)
+        raise OSError(errno.EIO, "Input/output error")
+    monkeypatch.setattr(P, "SYNC_BYTES", 64 << 10)
+    monkeypatch.setattr(P.os, "fdatasync", failing)
+    path = tmp_path / "eio.mcap"
+    rec = P._ChildRecorder(path, lossless=True, flush_s=0.0)
+    _write_batches(rec, _items(4, n=300))
+    rec.close()
+    assert rec.failure is not None
+    assert "Input/output error (EIO)" in rec.failure and "sending it to the disk" in rec.failure
+    assert Path(str(path) + ".recording").exists()   # left unfinished, its marker kept
