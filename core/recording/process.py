@@ -79,6 +79,9 @@ _perf_counter = time.perf_counter
 _ndarray, _contiguous = np.ndarray, np.ascontiguousarray
 #: the child reports its counters at least this often, s
 STATUS_S = 0.25
+#: the child has the disk take its file's pages (``os.fdatasync``, in a thread) each time this
+#: many more bytes are written, so that little is left for the close's ``fsync``
+SYNC_BYTES = 4 << 20
 #: the loop writes its ticks' and polls' numbers into the ring this many ticks at a time (one
 #: tick's at its end cost the loop 4-5x what it costs in a loop of them: the code and the
 #: values cold, among the tick's own) and then tells the child how far it wrote ...
@@ -312,6 +315,18 @@ def _built(record: dict | bytes) -> dict | bytes:
     return record
 
 
+def _child_path(root: str) -> str:
+    """The recorder's child's ``PYTHONPATH``: the source tree ``root`` first (its ``core``), then
+    every directory (or zip) on this process' ``sys.path`` (``PYTHONPATH``'s, the site-packages and what
+    their .pth files added): the child runs without ``site`` (``python -S``) and imports from the
+    same places as this process."""
+    dirs = [root]
+    for d in sys.path:
+        if d and d not in dirs and os.path.exists(d):
+            dirs.append(d)
+    return os.pathsep.join(dirs)
+
+
 def _probe(path: str) -> None:
     """ValueError with the writer's own reason if the file ``path`` cannot be written (the
     child opens it for good; a file that did not exist is not left behind)."""
@@ -351,7 +366,7 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
 
     def __init__(self, path: str | Path, frame_every: int = 1, max_pending_frames: int | None = None,
                  flush_s: float | None = None) -> None:
-        from core.recording.writer import FLUSH_S, MAX_PENDING_FRAMES
+        from core.recording.writer import FLUSH_S, MAX_PENDING_FRAMES, software_version
         self.path = str(path)
         if int(frame_every) < 0:
             raise ValueError(f"frame_every: {frame_every} must be >= 0 (0 = no frames)")
@@ -368,10 +383,12 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
             ring_fd, self._ring = _shared_ring(RING_BYTES)
             root = str(Path(__file__).resolve().parents[2])
             env = dict(os.environ)
-            env["PYTHONPATH"] = os.pathsep.join([root, *([env["PYTHONPATH"]] if env.get("PYTHONPATH") else [])])
-            # not waited for: the child's start-up (its imports) runs beside the loop's first ticks
+            env["PYTHONPATH"] = _child_path(root)
+            # not waited for: the child's start-up (its imports) runs beside the loop's first ticks;
+            # without ``site`` (-S: its .pth files, the editable install's finder, ~25 ms of the
+            # child's CPU), the directories it would add, this process' own, on its path instead
             self._proc = subprocess.Popen(
-                [sys.executable, "-m", "core.recording.process"], stdin=subprocess.PIPE,
+                [sys.executable, "-S", "-m", "core.recording.process"], stdin=subprocess.PIPE,
                 stdout=subprocess.PIPE, env=env, cwd=root, pass_fds=(lock._fd, ring_fd))
         except BaseException:
             lock.release(finished=True)
@@ -380,8 +397,11 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
             raise
         self._out = self._proc.stdin.fileno()
         _widen(self._out)
+        # the software's version handed over (the child would look it up again: ~20 ms of its
+        # start-up in importlib.metadata)
         _send(self._out, (self.path, self.frame_every, self.max_pending_frames,
-                          FLUSH_S if flush_s is None else float(flush_s), lock._fd, ring_fd, RING_BYTES))
+                          FLUSH_S if flush_s is None else float(flush_s), software_version()["sonarservo"],
+                          lock._fd, ring_fd, RING_BYTES))
         os.close(lock._fd)          # the child's copy holds the lock
         lock._fd = None
         os.close(ring_fd)           # (the mapping stays)
@@ -867,7 +887,9 @@ def _child() -> int:
     # the pipe unbuffered: what select says is there is all there is (no read-ahead hidden in
     # a buffer), so the wait below for the next batch can time out to close a chunk
     fin, out = sys.stdin.buffer.raw, sys.stdout.buffer.fileno()
-    path, frame_every, max_frames, flush_s, lock_fd, *shared = _recv(fin)
+    path, frame_every, max_frames, flush_s, version, lock_fd, *shared = _recv(fin)
+    from core.recording import writer
+    writer._SONARSERVO_VERSION = version   # the parent's: the same installation
     try:
         rec = _ChildRecorder(path, frame_every=frame_every, max_pending_frames=max_frames,
                              flush_s=flush_s, lossless=True, lock=RecordingLock.adopt(path, lock_fd))
@@ -939,6 +961,44 @@ class _ChildRecorder(_McapRecorder):
         self.engine_t = _EngineTime()
         super().__init__(*a, **kw)
         self._engine = self.engine_t
+        # the file's pages sent to the disk as the recording goes (``os.fdatasync`` in a thread
+        # of its own, the GIL released), so that the close's ``fsync`` has only the last ones
+        # left: with all of a 120 s image run's 37 MB still in the page cache it took ~150 ms
+        # of the recorded run's wall after the loop's end
+        self._synced = 0             # bytes written when the last fdatasync began
+        self._sync_error: OSError | None = None
+        self._sync_due = threading.Event()
+        self._sync_stop = False
+        self._syncer = threading.Thread(target=self._sync_loop, name="core-recorder-sync", daemon=True)
+        self._syncer.start()
+
+    def _sync_loop(self) -> None:
+        fd = self._fh.fileno()
+        while True:
+            self._sync_due.wait()
+            self._sync_due.clear()
+            if self._sync_stop:
+                return
+            try:
+                os.fdatasync(fd)
+            except OSError as exc:   # kept for the close: the file cannot be finished
+                self._sync_error = exc
+                return
+
+    def _after_batch(self) -> None:
+        super()._after_batch()
+        if self.bytes - self._synced >= SYNC_BYTES and not self._sync_due.is_set():
+            self._synced = self.bytes
+            self._sync_due.set()
+
+    def close(self) -> None:
+        if not self._closed:
+            self._sync_stop = True
+            self._sync_due.set()
+            self._syncer.join()
+            if self._sync_error is not None:   # (a later fsync would not report it again)
+                self._fail(self._sync_error, "sending it to the disk")
+        super().close()
 
     def feed(self, ns: int, item: tuple) -> None:
         """One item the parent's loop handed over at wall time ``ns``."""
@@ -1292,4 +1352,10 @@ if __name__ == "__main__":
     # the module's own code, not this ``__main__`` copy of it: what the parent pickles names
     # core.recording.process's classes (a frame's pixels in the ring, :class:`_PixelsInRing`)
     from core.recording.process import _child as _main
-    raise SystemExit(_main())
+    code = _main()
+    # the file finished and closed, the lock released, the last report written (os.write: no
+    # buffer of ours holds it): gone at once, without the interpreter's teardown (its modules'
+    # and objects' clean-up, ~70 ms of a recorded run's wall that the parent's close waited for)
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
