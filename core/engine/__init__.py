@@ -235,18 +235,20 @@ class Engine(ModeLadder, ControlLaws, Perception, LostWall, Evasion, Ident, Watc
         self.t = t
         # the samples by device, counted in locals (the order of core.recording.base.SAMPLE_DEVICES)
         n_dvl = n_gyro = n_att = n_depth = n_sonar = 0
-        frames: list[SonarFrame | SonarDetection] = []
-        beams: list[SonarBeam] = []
+        # (a frame's or a beam's list made when one comes: most ticks have neither)
+        frames: list[SonarFrame | SonarDetection] | tuple = ()
+        beams: list[SonarBeam] | tuple = ()
         try:
             samples = link.poll()
         except Exception as exc:
-            samples = []
+            samples = ()
             self._link_error(f"poll failed: {exc}")
         fu, nav_t = self.fusion, self._nav_t
+        on_gyro = fu.on_gyro   # (bound once a tick: two gyro samples a tick at 100 Hz)
         for s in samples:
             typ = type(s)
             if typ is GyroSample:
-                fu.on_gyro(s)
+                on_gyro(s)
                 n_gyro += 1
                 if s.valid:
                     nav_t["gyro"] = s.t
@@ -265,11 +267,17 @@ class Engine(ModeLadder, ControlLaws, Perception, LostWall, Evasion, Ident, Watc
                 n_depth += 1
                 nav_t["depth"] = s.t
             elif typ is SonarFrame or typ is SonarDetection:  # a detection: fix fidelity (sim)
-                frames.append(s)
+                if frames:
+                    frames.append(s)
+                else:
+                    frames = [s]
                 n_sonar += 1
             elif typ is SonarBeam:  # a scanning sonar's beam (core.engine.scanning)
                 self.sonar_beams += 1
-                beams.append(s)
+                if beams:
+                    beams.append(s)
+                else:
+                    beams = [s]
                 n_sonar += 1
             elif typ is AutopilotState:
                 self._autopilot = s
