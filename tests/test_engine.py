@@ -386,3 +386,48 @@ def test_loop_period_is_measured_on_the_wall_clock_so_a_300ms_stall_shows():
     assert loop["period_ms_max"] == pytest.approx(300.0)
     assert loop["period_ms_mean"] == pytest.approx((98 * 20.0 + 300.0) / 99)
     assert loop["link_period_ms_max"] == pytest.approx(20.0) and loop["rate_hz"] == pytest.approx(50.0)
+
+
+class PairedFrames:
+    """The real SimLink with its sonar frames held back and handed over two in one poll (a
+    link that delivered late, then both at once)."""
+
+    def __init__(self, link):
+        self.link, self.held, self.paired_at = link, [], []
+
+    def __getattr__(self, name):
+        return getattr(self.link, name)
+
+    @property
+    def armed(self):
+        return self.link.armed
+
+    def poll(self):
+        from core.messages import SonarFrame
+        out = []
+        for s in self.link.poll():
+            (self.held if isinstance(s, SonarFrame) else out).append(s)
+        if len(self.held) == 2:
+            out += self.held
+            self.held = []
+            self.paired_at.append(self.link.now())
+        return out
+
+
+def test_two_frames_in_one_poll_are_each_detected_and_ticks_without_frames_fix_nothing():
+    _, link, _ = make()
+    paired = PairedFrames(link)
+    eng = Engine(paired, build(load_scenario("paper-calm"), 1)[2])
+    eng.command({"op": "arm"})
+    ids = []
+    while eng.t < 3.0:
+        paired.advance(eng.config.period_s)
+        eng.tick()
+        ids.append((eng.t, eng.frame_id))
+    # frames every 0.5 s (0.2 s latency), two a poll: at 0.7, 1.7, 2.7 s, each pair two fixes
+    assert paired.paired_at == pytest.approx([0.7, 1.7, 2.7])
+    steps = [(t, b - a) for (_, a), (t, b) in zip(ids, ids[1:]) if b != a]
+    assert [n for _, n in steps] == [2, 2, 2]
+    assert [t for t, _ in steps] == pytest.approx(paired.paired_at)
+    assert (eng.fixes_accepted, eng.fixes_rejected) == (6, 0)
+    assert eng.mode == "SERVOING"
