@@ -235,7 +235,8 @@ def _without_hand_over():
 
     def drop(self):
         self._handed = time.perf_counter()
-        self._batch, self._pend, self._poll = [], [], None
+        self._batch = []
+        self._pend.clear()   # (the one list the tap appends to: kept, emptied)
     P.ProcessRecorder._hand_over = drop
 
     def undo():
