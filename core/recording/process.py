@@ -484,8 +484,6 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
             for pos, ns, item in batch:
                 if item[0] == "tick":
                     item = ("rec", "tick", item[1], item[3](*item[2]))
-                elif item[0] == "fix":
-                    item = ("rec", "fix", item[1].t, item[2](item[1]))
                 try:
                     _send(self._out, ("items", pos, [(pos, ns, item)]))
                 except Exception:  # noqa: BLE001 - what cannot be sent is counted, never raised
