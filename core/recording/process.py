@@ -160,7 +160,7 @@ def _shared_ring(size: int) -> tuple[int, mmap.mmap]:
 def _fill(ring: mmap.mmap) -> None:
     """The ring's pages made and mapped into this process before the loop writes them (each
     page the loop writes first would otherwise cost it a page fault): the kernel copies zeros
-    into the whole mapping (``os.readv`` from ``/dev/zero``, the GIL released), in a thread of
+    into the ring, past the header (``os.readv`` from ``/dev/zero``, the GIL released), in a thread of
     its own beside the loop's start-up. Where that cannot be done, the pages are made as the
     loop writes them, as before."""
     try:
@@ -169,7 +169,7 @@ def _fill(ring: mmap.mmap) -> None:
         return
     view = memoryview(ring)
     try:
-        at = 0
+        at = _RING_AT   # (not the header before the ring: the child's tail, which it writes)
         while at < len(view):
             part = view[at:]
             try:
