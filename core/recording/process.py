@@ -81,7 +81,9 @@ _ndarray, _contiguous = np.ndarray, np.ascontiguousarray
 STATUS_S = 0.25
 #: the loop writes its ticks' and polls' numbers into the ring this many ticks at a time (one
 #: tick's at its end cost the loop 4-5x what it costs in a loop of them: the code and the
-#: values cold, among the tick's own) and then tells the child how far it wrote ...
+#: values cold, among the tick's own) and then tells the child how far it wrote; counted as
+#: the entries kept, a tick and its poll each one (:meth:`ProcessRecorder.write_tick`: twice
+#: this many entries) ...
 HAND_OVER_TICKS = 50
 #: ... or after this much wall time, s, whichever comes first (and before any item for the
 #: pipe, a frame's wait for a place among them)
@@ -588,7 +590,8 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
 
     def write_tick(self, t: float, parts: tuple, to_record: Any) -> None:
         """The tick kept, as the engine hands it (after its poll: :meth:`inputs`); every
-        ``HAND_OVER_TICKS`` ticks or ``HAND_OVER_S`` of wall time their numbers written into
+        ``2 * HAND_OVER_TICKS`` entries kept (a tick and its poll each one: some
+        ``HAND_OVER_TICKS`` ticks) or ``HAND_OVER_S`` of wall time their numbers written into
         the ring (:meth:`_write_ring`) and the child told."""
         pend = self._pend
         pend.append((t, parts))
