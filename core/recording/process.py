@@ -85,8 +85,9 @@ STATUS_S = 0.25
 #: the entries kept, a tick and its poll each one (:meth:`ProcessRecorder.write_tick`: twice
 #: this many entries) ...
 HAND_OVER_TICKS = 50
-#: ... or after this much wall time, s, whichever comes first (and before any item for the
-#: pipe, a frame's wait for a place among them)
+#: ... or after this much wall time, s, whichever comes first (an item for the pipe, a frame
+#: or a text, goes in its place among them: :meth:`ProcessRecorder._put` writes the entries
+#: kept before it first)
 HAND_OVER_S = 0.05
 #: the room asked for in the pipe to the child, bytes (Linux's default limit for a process
 #: without privileges, /proc/sys/fs/pipe-max-size): several batches with a frame each
@@ -95,9 +96,9 @@ PIPE_BYTES = 1 << 20
 
 #: the ring's room for the ticks, the polls and the frames' pixels, bytes (a power of two): a
 #: tick and its poll take some 450 bytes, a 385 x 256 sonar frame 98.6 kB, 1 s of an image run
-#: 220 kB, so 8 MB hold 37 s of a run the child has not written yet. Not more: each page the
-#: loop writes first costs it a page fault (~4 us; 26 MB for 120 s would be 26 ms of the
-#: loop's CPU), and a page written again costs none
+#: 220 kB, so 8 MB hold 37 s of a run the child has not written yet. Not more: its pages are
+#: made before the loop (:func:`_fill`, so the loop pays no page fault, ~4 us each, writing
+#: them first), which costs the start-up some ms and holds the memory for the whole run
 RING_BYTES = 8 << 20
 #: bytes at the shared memory's start before the ring: the child's tail (int64, bytes read)
 _RING_AT = 64
