@@ -27,6 +27,16 @@ class Link(Protocol):
         """Current time on the link's clock, s."""
 
     def poll(self) -> list[Sample]:
+        """The samples received since the last poll, in the order they came.
+
+        Returns
+        -------
+        list of Sample
+            a new list each call, the caller's own: the link neither keeps, empties nor
+            refills it afterwards, and the samples in it (frozen) are never rewritten. The
+            recorder's tap keeps the list by reference until its next hand-over (some
+            ``HAND_OVER_TICKS`` ticks later; core/recording/process.py), relying on this.
+        """
         ...
 
     def send_tau(self, tau: np.ndarray) -> None:
