@@ -536,8 +536,9 @@ class McapRecorder(LoopPaced, FrameSelection, EngineRecorder):
         :meth:`_write_item` of each item would write them (a lossless recorder's: their log
         times the start's wall clock plus core time) in one pass: the log times and channels
         here, the records packed by :meth:`ChunkedWriter.add_messages`, the counters once, a
-        chunk closed past ``CHUNK_BYTES`` as :meth:`_msgs` closes it. The lockstep child's way
-        with a ring read's ticks and polls (core.recording.process). A file that cannot be
+        chunk closed past ``CHUNK_BYTES``. For ticks' and polls' messages only (the lockstep
+        child's way with a ring read's: core.recording.process): a sonar image, which
+        :meth:`_msgs` puts in a chunk of its own, is not looked for here. A file that cannot be
         written stops the recording, the item whose message could not be written and those
         after it counted dropped, as :meth:`_write_item` counts them."""
         if self.failure is not None:
@@ -549,7 +550,7 @@ class McapRecorder(LoopPaced, FrameSelection, EngineRecorder):
         if not self.lossless or self._anchor is None or not self._tf_done:
             raise RuntimeError("write_encoded: a lossless recorder's, after its first item")
         wall, t0 = self._anchor
-        self._seq_at = self._seq
+        seq_at = self._seq   # the sequence number of the batch's first message
         channels = self._channels
         try:
             # nearly every batch: its channels known, its core times finite (its log times >= 0):
@@ -569,13 +570,11 @@ class McapRecorder(LoopPaced, FrameSelection, EngineRecorder):
                 self._encoded_each(msgs)
         except OSError as exc:   # the file cannot be written (a full disk): the recording stops
             self._fail(exc)
-            at = self._seq - self._seq_at   # the messages of this batch in the chunk lost with it
+            at = self._seq - seq_at   # the messages of this batch in the chunk lost with it
             self._dropped_writer += len(ends) - bisect.bisect_right(ends, at - 1)
         except Exception as exc:  # noqa: BLE001 - a message the writer cannot take: counted, go on
             self.error = f"{type(exc).__name__}: {exc}"
-            self._dropped_writer += len(ends) - bisect.bisect_right(ends, self._seq - self._seq_at)
-
-    _seq_at = 0   # the sequence number of the batch's first message (write_encoded)
+            self._dropped_writer += len(ends) - bisect.bisect_right(ends, self._seq - seq_at)
 
     def _encoded_each(self, msgs: list) -> None:
         """:meth:`write_encoded` message by message: a batch with a channel not yet registered
