@@ -490,9 +490,18 @@ class McapRecorder(LoopPaced, FrameSelection, EngineRecorder):
             return self._last_ns
         if self._anchor is None:  # no engine attached (yet): the calendar from the first message
             self._anchor = (time.time_ns(), float(t))
-        wall_ns, t0 = self._anchor
-        self._last_ns = max(0, wall_ns + int(round((float(t) - t0) * 1e9)))
+        self._last_ns = log_time_ns(self._anchor, t, self._last_ns)
         return self._last_ns
+
+    def _count_built(self, k: int, nbytes: int, latest: float | None) -> None:
+        """``k`` messages of ``nbytes`` bytes written into the chunk in progress, the latest
+        finite core time among them ``latest`` (None: none), counted (their sequence numbers
+        are the caller's)."""
+        self._made += k
+        self._built += k
+        self._built_bytes += nbytes
+        if latest is not None and (self._built_t is None or latest > self._built_t):
+            self._built_t = latest
 
     def _msg(self, topic: str, schema: dict, t: float, msg: dict, ns: int | None = None) -> None:
         """One message written (:meth:`_msgs`)."""
@@ -507,6 +516,7 @@ class McapRecorder(LoopPaced, FrameSelection, EngineRecorder):
         uncompressed), so that what is counted written is what the file holds."""
         w = self._w
         add, channels, log_ns, finite = w.add_message, self._channels, self._log_ns, math.isfinite
+        count = self._count_built
         image = S.IMAGE_TOPIC
         for topic, schema, t, msg, ns in messages:
             if ns is None:
@@ -520,13 +530,9 @@ class McapRecorder(LoopPaced, FrameSelection, EngineRecorder):
             seq = self._seq
             add(cid, ns, data, ns, seq)
             self._seq = seq + 1
-            self._made += 1
-            self._built += 1
-            self._built_bytes += len(data)
+            count(1, len(data), float(t) if t is not None and finite(t) else None)
             if topic == S.SONAR_TOPIC:
                 self.frames += 1
-            if t is not None and finite(t) and (self._built_t is None or t > self._built_t):
-                self._built_t = float(t)
             if topic == image or w.size > CHUNK_BYTES:
                 self._chunk_out()
 
@@ -549,23 +555,19 @@ class McapRecorder(LoopPaced, FrameSelection, EngineRecorder):
             return
         if not self.lossless or self._anchor is None or not self._tf_done:
             raise RuntimeError("write_encoded: a lossless recorder's, after its first item")
-        wall, t0 = self._anchor
         seq_at = self._seq   # the sequence number of the batch's first message
         channels = self._channels
         try:
-            # nearly every batch: its channels known, its core times finite (its log times >= 0):
-            # each column in one go
+            # nearly every batch: its channels known: each column in one go
             topics, schemas, ts, datas = zip(*msgs)
             cids = list(map(channels.get, topics))
-            nss = None
             if None not in cids:
-                try:   # _log_ns's: the anchor's wall clock plus core time
-                    nss = [wall + round((t - t0) * 1e9) for t in ts]
-                except (ValueError, OverflowError, TypeError):
-                    pass
-            if nss is not None and min(nss) >= 0:
-                self._last_ns = nss[-1]
+                anchor, last, nss = self._anchor, self._last_ns, []
+                for t in ts:
+                    last = log_time_ns(anchor, t, last)
+                    nss.append(last)
                 self._add_encoded(cids, nss, list(ts), list(datas), 0)
+                self._last_ns = last
             else:
                 self._encoded_each(msgs)
         except OSError as exc:   # the file cannot be written (a full disk): the recording stops
@@ -578,10 +580,8 @@ class McapRecorder(LoopPaced, FrameSelection, EngineRecorder):
 
     def _encoded_each(self, msgs: list) -> None:
         """:meth:`write_encoded` message by message: a batch with a channel not yet registered
-        (its record goes in after the messages before it) or a time no log time is taken of
-        (none finite: the one before's, as :meth:`_log_ns` has it; before the start: 0)."""
-        wall, t0 = self._anchor
-        channels, last = self._channels, self._last_ns
+        (its record goes in after the messages before it)."""
+        anchor, channels, last = self._anchor, self._channels, self._last_ns
         cids, nss, ts, datas, done = [], [], [], [], 0
         for topic, schema, t, data in msgs:
             cid = channels.get(topic)
@@ -589,20 +589,13 @@ class McapRecorder(LoopPaced, FrameSelection, EngineRecorder):
                 done = self._add_encoded(cids, nss, ts, datas, done)
                 cids, nss, ts, datas = [], [], [], []
                 cid = self._channel(topic, schema)
-            try:
-                ns = wall + round((t - t0) * 1e9)
-            except (ValueError, OverflowError, TypeError):
-                ns = last
-            else:
-                if ns < 0:
-                    ns = 0
-                last = ns
+            last = log_time_ns(anchor, t, last)
             cids.append(cid)
-            nss.append(ns)
+            nss.append(last)
             ts.append(t)
             datas.append(data)
-        self._last_ns = last
         self._add_encoded(cids, nss, ts, datas, done)
+        self._last_ns = last
 
     def _add_encoded(self, cids: list, nss: list, ts: list, datas: list, done: int) -> int:
         """:meth:`write_encoded`'s messages (channels, log times, core times, data) into the
@@ -615,12 +608,7 @@ class McapRecorder(LoopPaced, FrameSelection, EngineRecorder):
             whole = k == len(datas)
             ts_k, datas_k = (ts, datas) if whole else (ts[:k], datas[:k])
             self._seq += k
-            self._made += k
-            self._built += k
-            self._built_bytes += sum(map(len, datas_k))
-            latest = _latest(ts_k)
-            if latest is not None and (self._built_t is None or latest > self._built_t):
-                self._built_t = latest
+            self._count_built(k, sum(map(len, datas_k)), _latest(ts_k))
             cids, nss, ts, datas = ([], [], [], []) if whole else (cids[k:], nss[k:], ts[k:], datas[k:])
             if w.size > CHUNK_BYTES:
                 self._chunk_out()
@@ -768,6 +756,18 @@ class McapRecorder(LoopPaced, FrameSelection, EngineRecorder):
                                      line=lambda: self._seq, png=self.png_images))
         finally:  # its frames free their places, written or not (a lossless loop waits on them)
             self._pending_frames -= frames_in(item)
+
+
+def log_time_ns(anchor: tuple, t: Any, last: int) -> int:
+    """A message's log time, ns: the start's wall clock plus core time (``anchor``: the wall
+    clock, ns, at core time ``t0``, s; module docstring), never before the epoch (0); a core
+    time that has none (None, NaN, an infinity) takes ``last``, the message before's."""
+    wall_ns, t0 = anchor
+    try:
+        ns = wall_ns + round((float(t) - t0) * 1e9)
+    except (ValueError, OverflowError, TypeError):
+        return last
+    return ns if ns > 0 else 0
 
 
 def _latest(ts: list) -> float | None:
