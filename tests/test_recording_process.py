@@ -359,3 +359,39 @@ def test_a_paused_loops_ticks_reach_the_disk_though_no_more_come(tmp_path):
     assert wait_for(lambda: ticks_on_disk() == 50, timeout=60.0, step=0.1)
     rec.close()
     assert read_recording(path).finished
+
+
+class _BadTickRecords(_IntErrors):
+    """:class:`_IntErrors` whose tick record cannot be built for a tick the ring cannot hold
+    (its builder raises, in the loop's hand-over)."""
+
+    bad = 0
+
+    @classmethod
+    def tick_record(cls, mode, samples, est, tau, errors):
+        if type(errors.get("e_z")) is int:
+            cls.bad += 1
+            raise ValueError("a tick record that cannot be built")
+        return super().tick_record(mode, samples, est, tau, errors)
+
+
+def test_a_tick_record_that_cannot_be_built_mid_batch_is_counted_dropped_and_the_run_goes_on(
+        tmp_path):
+    """A tick whose record raises as the loop builds it, among the ring's ticks of a batch, is
+    left out and counted (``records_dropped``): the tick that hands over does not raise, and
+    every other tick of the run (those after it in its batch too) is in the file."""
+    thread_rec = McapRecorder(tmp_path / "thread.mcap", lossless=True)
+    thread_rec.png_images = False
+    _record(thread_rec, 2.0, _IntErrors)     # the reference: every tick, the bad ones too
+    _BadTickRecords.bad = 0
+    proc = ProcessRecorder(tmp_path / "process.mcap")
+    _record(proc, 2.0, _BadTickRecords)
+    bad = _BadTickRecords.bad
+    thread, _ = _messages(tmp_path / "thread.mcap")
+    process, _ = _messages(tmp_path / "process.mcap")
+    ticks = [m for t, m in thread if t == "/sonarservo/tick"]
+    good = [m for m in ticks if type(m["errors"]["e_z"]) is not int]
+    assert bad == len(ticks) - len(good) >= 10
+    assert [m for t, m in process if t == "/sonarservo/tick"] == good
+    assert process[-1][1] == thread[-1][1]                  # the run's last message (the summary)
+    assert proc.status()["records_dropped"] == bad

@@ -607,7 +607,10 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
         no tick after it alone; a tick the ring cannot hold as numbers (a value neither float
         nor None among the errors, a layout other than the engine's), or a poll with a field
         that is no number, built here and handed over through the pipe in its place. Written
-        a batch at a time, so that this runs warm (module docstring)."""
+        a batch at a time, so that this runs warm (module docstring). An entry that raises on
+        its way (a record that cannot be built, a frame that cannot be handed over) is counted
+        dropped (``records_dropped``, with its tick's poll if that was not written yet) and the
+        rest go on: the tick that hands over never raises for the recording."""
         if self._filling is not None:   # (done long before: its ~8 MB take some ms)
             self._filling.join()
             self._filling = None
@@ -616,76 +619,81 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
         names, ring, to_record = self._names, self._ring, self._to_record
         poll = None
         for entry in pend:
-            kind = len(entry)
-            if kind == 3:   # a poll
-                if poll is not None:   # the one before it had no tick: alone
-                    self._ring_poll(poll)
-                poll = self._poll_entry(*entry)
-                continue
-            if kind == 4:   # a fix, through the pipe after the poll before it (alone)
-                if poll is not None:
-                    self._ring_poll(poll)
-                    poll = None
-                fix, fix_record = entry[0], entry[1]
-                try:
-                    record = fix_record(fix)
-                except Exception:  # noqa: BLE001 - as the writer thread: counted, never raised
-                    self._dropped_loop += 1
-                    continue
-                self._put(("rec", "fix", fix.t, record))
-                continue
-            if self._stopped:
-                self._dropped_loop += 1 if poll is None else 2
-                poll = None
-                continue
-            t, parts = entry
             try:
-                mode, counts, est, tau, errors = parts
-                e0, e1, e2, e3 = ev = errors.values()
-                if type(e0) is float and type(e1) is float and type(e2) is float and type(e3) is float:
-                    none = 0.0
-                else:
-                    none = 0
-                    for i, v in enumerate(ev):
-                        if v is None:
-                            none |= 1 << i
-                        elif type(v) is not float:
-                            raise TypeError(v)
-                    e0, e1, e2, e3 = (0.0 if v is None else v for v in ev)
-                    none = float(none)
-                m = names.get(mode)
-                if m is None:
-                    m = self._name(mode)
-                ekeys = tuple(errors)
-                ek = names.get(ekeys)
-                if ek is None:
-                    ek = self._name(ekeys)
-                e = (1.0, *_estimate_fields(est)) if est is not None else _NO_ESTIMATE
-                if poll is None:
-                    off = self._room(288)
-                    if off < 0:
+                kind = len(entry)
+                if kind == 3:   # a poll
+                    if poll is not None:   # the one before it had no tick: alone
+                        self._ring_poll(poll)
+                        poll = None
+                    poll = self._poll_entry(*entry)
+                    continue
+                if kind == 4:   # a fix, through the pipe after the poll before it (alone)
+                    if poll is not None:
+                        self._ring_poll(poll)
+                        poll = None
+                    fix, fix_record = entry[0], entry[1]
+                    try:
+                        record = fix_record(fix)
+                    except Exception:  # noqa: BLE001 - as the writer thread: counted, never raised
                         self._dropped_loop += 1
                         continue
-                    _TICK_HEAD.pack_into(ring, off, _TICK, t, m, ek, *counts, *e, *tau,
-                                         e0, e1, e2, e3, none, *_NO_POLL)
-                    self._head += 288
-                else:
-                    (num, getters, _, row, nbytes), pt, armed, samples = poll
-                    off = self._room(288 + nbytes)
-                    if off < 0:
-                        self._dropped_loop += 2
+                    self._put(("rec", "fix", fix.t, record))
+                    continue
+                if self._stopped:
+                    self._dropped_loop += 1 if poll is None else 2
+                    poll = None
+                    continue
+                t, parts = entry
+                try:
+                    mode, counts, est, tau, errors = parts
+                    e0, e1, e2, e3 = ev = errors.values()
+                    if type(e0) is float and type(e1) is float and type(e2) is float and type(e3) is float:
+                        none = 0.0
+                    else:
+                        none = 0
+                        for i, v in enumerate(ev):
+                            if v is None:
+                                none |= 1 << i
+                            elif type(v) is not float:
+                                raise TypeError(v)
+                        e0, e1, e2, e3 = (0.0 if v is None else v for v in ev)
+                        none = float(none)
+                    m = names.get(mode)
+                    if m is None:
+                        m = self._name(mode)
+                    ekeys = tuple(errors)
+                    ek = names.get(ekeys)
+                    if ek is None:
+                        ek = self._name(ekeys)
+                    e = (1.0, *_estimate_fields(est)) if est is not None else _NO_ESTIMATE
+                    if poll is None:
+                        off = self._room(288)
+                        if off < 0:
+                            self._dropped_loop += 1
+                            continue
+                        _TICK_HEAD.pack_into(ring, off, _TICK, t, m, ek, *counts, *e, *tau,
+                                             e0, e1, e2, e3, none, *_NO_POLL)
+                        self._head += 288
+                    else:
+                        (num, getters, _, row, nbytes), pt, armed, samples = poll
+                        off = self._room(288 + nbytes)
+                        if off < 0:
+                            self._dropped_loop += 2
+                            poll = None
+                            continue
+                        row.pack_into(ring, off, _TICK, t, m, ek, *counts, *e, *tau, e0, e1, e2, e3,
+                                      none, num, pt, armed, *_chain(map(_fields_of, getters, samples)))
+                        self._head += 288 + nbytes
                         poll = None
-                        continue
-                    row.pack_into(ring, off, _TICK, t, m, ek, *counts, *e, *tau, e0, e1, e2, e3,
-                                  none, num, pt, armed, *_chain(map(_fields_of, getters, samples)))
-                    self._head += 288 + nbytes
-                    poll = None
-            except (TypeError, ValueError, AttributeError, struct.error):
-                if poll is not None:   # its poll first, alone (or through the pipe)
-                    self._ring_poll(poll)
-                    poll = None
-                # (self._batch: a wait for the ring's room hands the batch over, and a new one begins)
-                self._batch.append((self._head, 0, ("tick", t, (to_record(*parts),), _built)))
+                except (TypeError, ValueError, AttributeError, struct.error):
+                    if poll is not None:   # its poll first, alone (or through the pipe)
+                        self._ring_poll(poll)
+                        poll = None
+                    # (self._batch: a wait for the ring's room hands the batch over, and a new one begins)
+                    self._batch.append((self._head, 0, ("tick", t, (to_record(*parts),), _built)))
+            except Exception:  # noqa: BLE001 - as the writer thread: counted, never raised
+                self._dropped_loop += 1 if poll is None else 2   # (a poll not yet written too)
+                poll = None
         if poll is not None:   # (a hand-over between a poll and its tick: an item of the pipe)
             self._ring_poll(poll)
 
