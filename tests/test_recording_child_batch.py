@@ -74,7 +74,12 @@ def test_a_batch_written_in_one_pass_gives_the_file_and_counters_of_its_items_on
     assert got["messages"] == sum(map(len, items)) + 1   # and the frame transform
     data = a.read_bytes()
     assert data == b.read_bytes()
-    assert data.count(b"\x06") and len(data) > 3 * W.CHUNK_BYTES // 2   # several chunks of 1 MB (LZ4)
+    from mcap.records import Chunk
+    from mcap.stream_reader import StreamReader
+    chunks = [r for r in StreamReader(io.BytesIO(data), emit_chunks=True).records
+              if isinstance(r, Chunk)]
+    assert len(chunks) >= 2 and {c.compression for c in chunks} == {"lz4"}   # of 1 MB each
+    assert sum(c.uncompressed_size for c in chunks) > 3 * W.CHUNK_BYTES // 2
 
 
 @pytest.mark.parametrize("room", [1_500_000, 3_000_000])

@@ -267,7 +267,7 @@ def test_a_recorder_child_that_dies_while_the_loop_waits_on_it_stops_the_recordi
     eng = Engine(rec.tap(link), cfg, recorder=rec)
     rec.attach(eng, {"scenario": "paper-waves", "seed": 2})
     eng.command({"op": "arm"})
-    assert wait_for(lambda: rec._proc.poll() is None, 30.0)
+    assert rec.ready.wait(30.0)   # the child has opened the file: it is stopped writing
     os.kill(rec._proc.pid, signal.SIGSTOP)
 
     def kill_once_waited() -> None:   # the loop is waiting for the stopped child's room

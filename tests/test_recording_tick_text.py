@@ -134,22 +134,25 @@ def test_a_polls_messages_from_its_row_are_those_of_its_samples():
 
 class _Taken:
     """A child's recorder that keeps what the ring reader hands it, as the messages' topic,
-    schema, time and bytes (a batch's and an item's alike)."""
+    schema, time and bytes (a batch's and an item's alike), and each item's count of them."""
 
     _tf_done, _closed = True, False
 
     def __init__(self) -> None:
         from core.recording.process import _EngineTime
-        self.engine_t, self.got = _EngineTime(), []
+        self.engine_t, self.got, self.counts = _EngineTime(), [], []
 
     def write_encoded(self, msgs: list, ends: list) -> None:
-        assert ends[-1] == len(msgs) and ends == sorted(ends)
+        assert ends[-1] == len(msgs)
+        self.counts += [b - a for a, b in zip([0, *ends], ends)]
         self.got += [(m[0], m[1]["title"], repr(m[2]), m[3]) for m in msgs]
 
     def feed(self, ns, item) -> None:
         from core.recording.writer import item_messages, message_bytes
-        self.got += [(m[0], m[1]["title"], repr(m[2]), message_bytes(m[3]))
-                     for m in item_messages(item, lambda t: 0)]
+        got = [(m[0], m[1]["title"], repr(m[2]), message_bytes(m[3]))
+               for m in item_messages(item, lambda t: 0)]
+        self.counts.append(len(got))
+        self.got += got
 
 
 def test_a_tick_row_with_its_poll_read_from_the_ring_gives_its_parts_messages():
@@ -167,7 +170,7 @@ def test_a_tick_row_with_its_poll_read_from_the_ring_gives_its_parts_messages():
     sigs = {10: (M.DvlSample, M.GyroSample, M.AttitudeSample, M.DepthSample),
             11: (M.GyroSample, M.GyroSample), 12: (M.DepthSample,), 13: (M.AttitudeSample, M.GyroSample)}
     r.names.update(sigs)
-    rnd, records, want = random.Random(17), [], []
+    rnd, records, want, counts = random.Random(17), [], [], []
     for i in range(800):
         sig = 10 + i % 4
         finite = i % 7 != 0
@@ -180,9 +183,11 @@ def test_a_tick_row_with_its_poll_read_from_the_ring_gives_its_parts_messages():
         want += [(m[0], m[1]["title"], repr(m[2]), message_bytes(m[3]))
                  for m in item_messages(("poll", pt, armed, tuple(samples), 0, 0), lambda t: 0)]
         want.append((S.TICK_TOPIC, S.TICK_SCHEMA["title"], repr(v[1]), _expected(tuple(v))))
+        counts += [1 + len(samples), 1]   # the poll's item (it and its samples), the tick's
     ring = b"".join(records)
     r.mm, r.size, r.tail, r.rec = bytearray(_RING_AT) + bytearray(ring) + bytearray(8), 1 << 30, 0, _Taken()
     R.read(r, len(ring))
     assert r.rec.got == want
+    assert r.rec.counts == counts
     made = [x for x in r._rows.values() if x is not None]
     assert made and None in r._rows.values()   # rows written in one format, and names that could not be

@@ -422,6 +422,7 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
         self._health_key: Any = None
         self._closed = False
         self.child_cpu_s: float | None = None
+        self.ready = threading.Event()   # set once the child has opened the file and said so
         self._reader = threading.Thread(target=self._read, name="core-recorder-status", daemon=True)
         self._reader.start()
 
@@ -432,6 +433,7 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
             if msg is None:
                 break
             if msg[0] == "ready":
+                self.ready.set()
                 continue
             if msg[0] == "error":   # the file could not be opened after all: the recording stops
                 with self._lock:
