@@ -114,6 +114,22 @@ _PIXELS_HEAD = struct.Struct("<2d")
 #: bit each); then the poll before it, if no other item came between the two: its samples'
 #: classes (a name's number; -1: no poll here), t, armed, and each sample's fields
 _TICK_HEAD = struct.Struct("<36d")
+#: where each part of a tick row is among ``_TICK_HEAD``'s numbers (the code at 0), for all
+#: that write or read one: t, the mode's and the errors' keys' names, the 5 samples' counts,
+#: the estimate's presence and its fields (the 13 floats, then valid), tau, the errors and
+#: which are None, then the poll's classes' name (-1: none), t and armed
+_R_T, _R_MODE, _R_EKEYS = 1, 2, 3
+_R_COUNTS = slice(4, 9)
+_R_HAS_EST = 9
+_R_EST = slice(10, 10 + len(ESTIMATE_FIELDS))
+_R_EST_F = slice(10, 9 + len(ESTIMATE_FIELDS))   # (the floats: all but valid)
+_R_VALID = 9 + len(ESTIMATE_FIELDS)
+_R_TAU = slice(_R_VALID + 1, _R_VALID + 5)
+_R_ERR_AT = _R_VALID + 5
+_R_ERR = slice(_R_ERR_AT, _R_ERR_AT + 4)
+_R_NONE = _R_ERR_AT + 4
+_R_SIG, _R_PT, _R_ARMED = _R_NONE + 1, _R_NONE + 2, _R_NONE + 3
+assert _R_ARMED + 1 == _TICK_HEAD.size // 8
 #: a poll alone (another item came between it and its tick): code, its samples' classes, t,
 #: armed, each sample's fields
 _POLL_HEAD = struct.Struct("<4d")
@@ -142,7 +158,7 @@ def _sample_layouts() -> dict:
 _LAYOUTS = _sample_layouts()
 _estimate_fields = operator.attrgetter(*ESTIMATE_FIELDS)
 _NO_ESTIMATE = (0.0,) * (1 + len(ESTIMATE_FIELDS))
-_NO_POLL = (-1.0, 0.0, 0.0)
+_NO_POLL = (-1.0, 0.0, 0.0)   # (_R_SIG, _R_PT, _R_ARMED: no poll in the row)
 _fields_of = operator.call if hasattr(operator, "call") else (lambda f, x: f(x))
 _chain = __import__("itertools").chain.from_iterable
 
@@ -1064,13 +1080,13 @@ class _RingReader:
     def _tick_record(self, v: tuple) -> dict:
         """The tick record of a ring's tick row ``v`` (``_TICK_HEAD``'s values), by
         :func:`core.recording.base.tick_record` and ``estimate_record``."""
-        est = estimate_record(*v[10:24]) if v[9] else None
-        ev = v[28:32]
-        none = int(v[32])
+        est = estimate_record(*v[_R_EST]) if v[_R_HAS_EST] else None
+        ev = v[_R_ERR]
+        none = int(v[_R_NONE])
         if none:
             ev = [None if none >> i & 1 else e for i, e in enumerate(ev)]
-        return tick_record(self.names[int(v[2])], tuple(map(int, v[4:9])), est, list(v[24:28]),
-                           dict(zip(self.names[int(v[3])], ev)))
+        return tick_record(self.names[int(v[_R_MODE])], tuple(map(int, v[_R_COUNTS])), est,
+                           list(v[_R_TAU]), dict(zip(self.names[int(v[_R_EKEYS])], ev)))
 
     def _tick_template(self, key: tuple) -> str | None:
         """The ``sonarservo.Tick`` message's text of the ticks whose mode, errors' keys, estimate
@@ -1081,14 +1097,14 @@ class _RingReader:
         as the encoder writes it: ``float.__repr__``) or ``%d`` (a count). None where the
         marks' text cannot be told from the rest (the slow way then: :meth:`_tick_bytes`)."""
         m, ek, has_est, valid, none = key
-        row = [0.0] * 33
-        row[1:4] = [_TICK_F, m, ek]
-        row[4:9] = [_TICK_N] * 5
-        row[9] = 1.0 if has_est else 0.0
-        row[10:23] = [_TICK_F] * 13
-        row[23] = valid
-        row[24:32] = [_TICK_F] * 8
-        row[32] = float(none)
+        row = [0.0] * (_R_NONE + 1)
+        row[_R_T], row[_R_MODE], row[_R_EKEYS] = _TICK_F, m, ek
+        row[_R_COUNTS] = [_TICK_N] * 5
+        row[_R_HAS_EST] = 1.0 if has_est else 0.0
+        row[_R_EST_F] = [_TICK_F] * (len(ESTIMATE_FIELDS) - 1)
+        row[_R_VALID] = valid
+        row[_R_TAU] = row[_R_ERR] = [_TICK_F] * 4
+        row[_R_NONE] = float(none)
         f_text, n_text = repr(_TICK_F), repr(_TICK_N)
         text = build_tick_bytes(_TICK_F, self._tick_record(tuple(row))).decode()
         n_f = 1 + (13 if has_est else 0) + 4 + 4 - bin(none).count("1")
@@ -1101,19 +1117,21 @@ class _RingReader:
         :func:`core.recording.build.tick_bytes` of its record (:meth:`_tick_record`), written
         into its template (:meth:`_tick_template`) without the record's dicts where every
         number in it is finite (their sum is); else from the record, as before."""
-        none = int(v[32])
-        key = (v[2], v[3], v[9] != 0.0, v[23] != 0.0 if v[9] else False, none)
+        none = int(v[_R_NONE])
+        key = (v[_R_MODE], v[_R_EKEYS], v[_R_HAS_EST] != 0.0,
+               v[_R_VALID] != 0.0 if v[_R_HAS_EST] else False, none)
         text = self._ticks.get(key, False)
         if text is False:
             text = self._ticks[key] = self._tick_template(key)
         if text is not None:
-            ev = v[28:32]
+            ev = v[_R_ERR]
             if none:
                 ev = tuple(e for i, e in enumerate(ev) if not none >> i & 1)
-            vals = (v[1], *v[4:9], *v[10:23], *v[24:28], *ev) if v[9] else (v[1], *v[4:9], *v[24:28], *ev)
+            vals = ((v[_R_T], *v[_R_COUNTS], *v[_R_EST_F], *v[_R_TAU], *ev) if v[_R_HAS_EST]
+                    else (v[_R_T], *v[_R_COUNTS], *v[_R_TAU], *ev))
             if _isfinite(sum(vals)):   # a NaN or an infinity anywhere makes the sum one
                 return (text % vals).encode()
-        return build_tick_bytes(v[1], self._tick_record(v))
+        return build_tick_bytes(v[_R_T], self._tick_record(v))
 
     def _poll_template(self, sig: int, armed: bool, bools: tuple) -> tuple | None:
         """The messages of a poll whose samples' classes are the name ``sig``, ``armed``, its
@@ -1165,11 +1183,13 @@ class _RingReader:
         if any("\x00" in x for x in texts):
             return None
         at = _TICK_HEAD.size // 8   # the poll's fields follow the tick's numbers
-        order = [34] + [at + i for x in samples for i in x[5]]
-        order += [1, *range(4, 9), *(range(10, 23) if has_est else ()), *range(24, 28),
-                  *(28 + i for i in range(4) if not none >> i & 1)]
+        def at_(part: slice) -> range:
+            return range(part.start, part.stop)
+        order = [_R_PT] + [at + i for x in samples for i in x[5]]
+        order += [_R_T, *at_(_R_COUNTS), *(at_(_R_EST_F) if has_est else ()), *at_(_R_TAU),
+                  *(_R_ERR_AT + i for i in range(4) if not none >> i & 1)]
         return ("\x00".join(texts), operator.itemgetter(*order),
-                operator.itemgetter(34, *(at + x[3] for x in samples), 1),
+                operator.itemgetter(_R_PT, *(at + x[3] for x in samples), _R_T),
                 (S.POLL_TOPIC, *(x[0] for x in samples), S.TICK_TOPIC),
                 (S.POLL_SCHEMA, *(x[1] for x in samples), S.TICK_SCHEMA))
 
@@ -1179,8 +1199,9 @@ class _RingReader:
         got = self._keys.get(sig)
         if got is None:
             at = _TICK_HEAD.size // 8
-            got = self._keys[sig] = operator.itemgetter(2, 3, 9, 23, 32, 33, 35,
-                                                        *(at + i for i in self._bools(sig)))
+            got = self._keys[sig] = operator.itemgetter(
+                _R_MODE, _R_EKEYS, _R_HAS_EST, _R_VALID, _R_NONE, _R_SIG, _R_ARMED,
+                *(at + i for i in self._bools(sig)))
         return got
 
     def _poll_msgs(self, sig: int, at: int, t: float, armed: bool) -> list | None:
@@ -1228,7 +1249,8 @@ class _RingReader:
             if code == _TICK or code == _POLL:
                 if code == _TICK:
                     v = _TICK_HEAD.unpack_from(mm, off)
-                    sig, pt, armed, at = int(v[33]), v[34], v[35] != 0.0, off + _TICK_HEAD.size
+                    sig, pt, armed = int(v[_R_SIG]), v[_R_PT], v[_R_ARMED] != 0.0
+                    at = off + _TICK_HEAD.size
                     tail += _TICK_HEAD.size
                     if sig >= 0:   # a tick with its poll (nearly every row): one format of the two
                         fields = self._layout(sig)[0]
@@ -1242,7 +1264,7 @@ class _RingReader:
                             msgs += zip(topics, schemas, times(row), (text % get(row)).encode().split(b"\x00"))
                             ends.append(len(msgs) - 1)   # the poll's item, then the tick's
                             ends.append(len(msgs))
-                            last_t = v[1]
+                            last_t = v[_R_T]
                             tail += fields.size
                             continue
                 else:
@@ -1261,9 +1283,9 @@ class _RingReader:
                         self.rec.feed(None, ("poll", pt, armed, self._samples(sig, at), 0, 0))
                     last_t = pt
                 if code == _TICK:
-                    msgs.append((S.TICK_TOPIC, S.TICK_SCHEMA, v[1], self._tick_bytes(v)))
+                    msgs.append((S.TICK_TOPIC, S.TICK_SCHEMA, v[_R_T], self._tick_bytes(v)))
                     ends.append(len(msgs))
-                    last_t = v[1]
+                    last_t = v[_R_T]
             elif code == _PIXELS:   # a frame's, kept for the frame that comes through the pipe
                 n = int(_PIXELS_HEAD.unpack_from(mm, off)[1])
                 at = off + _PIXELS_HEAD.size
