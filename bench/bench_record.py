@@ -201,7 +201,7 @@ def feed(stream: str, out: str) -> dict:
     """The child's work on ``stream`` (:func:`capture`'s), in this thread, into ``out``: each
     message unpickled, the ring's bytes it told of put into a ring of this process (their
     copying not timed), its items fed to the child's recorder in their places among the
-    ring's records (``_RingReader``), a batch's end as ``_child`` has it, the close; thread
+    ring's records and a batch's end as ``_child`` has them (``_take_batch``), the close; thread
     CPU s of it, and the file's counters."""
     import core.recording.process as P
     with open(stream, "rb") as fh:
@@ -221,6 +221,7 @@ def feed(stream: str, out: str) -> dict:
     rec = P._ChildRecorder(out, frame_every=frame_every, max_pending_frames=max_frames,
                            flush_s=flush_s, lossless=True)
     ring = P._RingReader(rec, fd, size)
+    take = getattr(P, "_take_batch", None) or _take_batch_before
     for raw, start, chunk in frames[1:]:
         msg = pickle.loads(raw)
         if msg[0] == "close":
@@ -237,23 +238,27 @@ def feed(stream: str, out: str) -> dict:
             mm[P._RING_AT + off:P._RING_AT + off + n] = view[:n]
             view, pos = view[n:], pos + n
         copying += time.thread_time() - c1
-        _, head, batch = msg
-        for pos, ns, item in batch:   # as _child: each in its place among the ring's records
-            ring.read(pos)
-            if item[0] == "name":
-                ring.names[int(item[1])] = item[2]
-            else:
-                if item[0] == "poll":
-                    item = ring.frames(item)
-                rec.feed(ns, item)
-        ring.read(head)
-        rec._after_batch()
+        take(ring, rec, msg)   # as _child takes a batch
     rec.close()
     cpu = time.thread_time() - c0 - copying
     mm.close()
     st = rec.status()
     return {"cpu": cpu, "messages": st["messages"], "bytes": os.path.getsize(out),
             "failure": st["failure"], "error": st["error"]}
+
+
+def _take_batch_before(ring, rec, msg) -> None:
+    """A tree from before ``core.recording.process._take_batch`` (``--compare-tree`` of an
+    older checkout): its ``_child``'s loop as it was there."""
+    _, head, batch = msg
+    for pos, ns, item in batch:
+        ring.read(pos)
+        if item[0] == "name":
+            ring.names[int(item[1])] = item[2]
+        else:
+            rec.feed(ns, ring.frames(item) if item[0] == "poll" else item)
+    ring.read(head)
+    rec._after_batch()
 
 
 def _messages(path: str) -> tuple[list, int]:

@@ -884,6 +884,29 @@ class _Tap(TapLink):
 
 
 # ---------------------------------------------------------------------- the child process
+
+def _take_batch(ring: Any, rec: Any, msg: tuple) -> None:
+    """One hand-over ``("items", head, batch)`` taken in the child: each of the pipe's items
+    fed to ``rec`` (a :class:`_ChildRecorder`) in its place among the ring's records (those
+    before its head read first, by ``ring``, a :class:`_RingReader`, or None: no ring), a
+    name told kept, a poll's frames put together again; then the ring read up to ``head``
+    and the batch's end (``_after_batch``: a chunk closed every flush_s, the rate). The
+    child's main and ``bench/bench_record.py --child`` alike."""
+    _, head, batch = msg
+    for pos, ns, item in batch:   # each in its place among the ring's records
+        if ring is not None:
+            ring.read(pos)
+        if item[0] == "name":
+            ring.names[int(item[1])] = item[2]
+        else:
+            if item[0] == "poll" and ring is not None:
+                item = ring.frames(item)
+            rec.feed(ns, item)
+    if ring is not None:
+        ring.read(head)
+    rec._after_batch()
+
+
 def _child() -> int:
     """``python -m core.recording.process``: the recorder's writing half (module docstring)."""
     import signal
@@ -922,19 +945,7 @@ def _child() -> int:
             if rec._anchor is None:
                 rec._anchor = msg[1]
             continue
-        _, head, batch = msg
-        for pos, ns, item in batch:   # each in its place among the ring's records
-            if ring is not None:
-                ring.read(pos)
-            if item[0] == "name":
-                ring.names[int(item[1])] = item[2]
-            else:
-                if item[0] == "poll" and ring is not None:
-                    item = ring.frames(item)
-                rec.feed(ns, item)
-        if ring is not None:
-            ring.read(head)
-        rec._after_batch()   # a chunk closed every flush_s, the status row, the rate
+        _take_batch(ring, rec, msg)   # the items in their places, a chunk closed every flush_s
         rec.report()
     rec.close()
     rec.report(force=True)
