@@ -84,10 +84,13 @@ STATUS_S = 0.25
 SYNC_BYTES = 4 << 20
 #: the loop writes its ticks' and polls' numbers into the ring this many ticks at a time (one
 #: tick's at its end cost the loop 4-5x what it costs in a loop of them: the code and the
-#: values cold, among the tick's own) and then tells the child how far it wrote ...
+#: values cold, among the tick's own) and then tells the child how far it wrote; counted as
+#: the entries kept, a tick and its poll each one (:meth:`ProcessRecorder.write_tick`: twice
+#: this many entries) ...
 HAND_OVER_TICKS = 50
-#: ... or after this much wall time, s, whichever comes first (and before any item for the
-#: pipe, a frame's wait for a place among them)
+#: ... or after this much wall time, s, whichever comes first (an item for the pipe, a frame
+#: or a text, goes in its place among them: :meth:`ProcessRecorder._put` writes the entries
+#: kept before it first)
 HAND_OVER_S = 0.05
 #: the room asked for in the pipe to the child, bytes (Linux's default limit for a process
 #: without privileges, /proc/sys/fs/pipe-max-size): several batches with a frame each
@@ -96,9 +99,9 @@ PIPE_BYTES = 1 << 20
 
 #: the ring's room for the ticks, the polls and the frames' pixels, bytes (a power of two): a
 #: tick and its poll take some 450 bytes, a 385 x 256 sonar frame 98.6 kB, 1 s of an image run
-#: 220 kB, so 8 MB hold 37 s of a run the child has not written yet. Not more: each page the
-#: loop writes first costs it a page fault (~4 us; 26 MB for 120 s would be 26 ms of the
-#: loop's CPU), and a page written again costs none
+#: 220 kB, so 8 MB hold 37 s of a run the child has not written yet. Not more: its pages are
+#: made before the loop (:func:`_fill`, so the loop pays no page fault, ~4 us each, writing
+#: them first), which costs the start-up some ms and holds the memory for the whole run
 RING_BYTES = 8 << 20
 #: bytes at the shared memory's start before the ring: the child's tail (int64, bytes read)
 _RING_AT = 64
@@ -114,6 +117,22 @@ _PIXELS_HEAD = struct.Struct("<2d")
 #: bit each); then the poll before it, if no other item came between the two: its samples'
 #: classes (a name's number; -1: no poll here), t, armed, and each sample's fields
 _TICK_HEAD = struct.Struct("<36d")
+#: where each part of a tick row is among ``_TICK_HEAD``'s numbers (the code at 0), for all
+#: that write or read one: t, the mode's and the errors' keys' names, the 5 samples' counts,
+#: the estimate's presence and its fields (the 13 floats, then valid), tau, the errors and
+#: which are None, then the poll's classes' name (-1: none), t and armed
+_R_T, _R_MODE, _R_EKEYS = 1, 2, 3
+_R_COUNTS = slice(4, 9)
+_R_HAS_EST = 9
+_R_EST = slice(10, 10 + len(ESTIMATE_FIELDS))
+_R_EST_F = slice(10, 9 + len(ESTIMATE_FIELDS))   # (the floats: all but valid)
+_R_VALID = 9 + len(ESTIMATE_FIELDS)
+_R_TAU = slice(_R_VALID + 1, _R_VALID + 5)
+_R_ERR_AT = _R_VALID + 5
+_R_ERR = slice(_R_ERR_AT, _R_ERR_AT + 4)
+_R_NONE = _R_ERR_AT + 4
+_R_SIG, _R_PT, _R_ARMED = _R_NONE + 1, _R_NONE + 2, _R_NONE + 3
+assert _R_ARMED + 1 == _TICK_HEAD.size // 8
 #: a poll alone (another item came between it and its tick): code, its samples' classes, t,
 #: armed, each sample's fields
 _POLL_HEAD = struct.Struct("<4d")
@@ -142,7 +161,7 @@ def _sample_layouts() -> dict:
 _LAYOUTS = _sample_layouts()
 _estimate_fields = operator.attrgetter(*ESTIMATE_FIELDS)
 _NO_ESTIMATE = (0.0,) * (1 + len(ESTIMATE_FIELDS))
-_NO_POLL = (-1.0, 0.0, 0.0)
+_NO_POLL = (-1.0, 0.0, 0.0)   # (_R_SIG, _R_PT, _R_ARMED: no poll in the row)
 _fields_of = operator.call if hasattr(operator, "call") else (lambda f, x: f(x))
 _chain = __import__("itertools").chain.from_iterable
 
@@ -163,7 +182,7 @@ def _shared_ring(size: int) -> tuple[int, mmap.mmap]:
 def _fill(ring: mmap.mmap) -> None:
     """The ring's pages made and mapped into this process before the loop writes them (each
     page the loop writes first would otherwise cost it a page fault): the kernel copies zeros
-    into the whole mapping (``os.readv`` from ``/dev/zero``, the GIL released), in a thread of
+    into the ring, past the header (``os.readv`` from ``/dev/zero``, the GIL released), in a thread of
     its own beside the loop's start-up. Where that cannot be done, the pages are made as the
     loop writes them, as before."""
     try:
@@ -172,7 +191,7 @@ def _fill(ring: mmap.mmap) -> None:
         return
     view = memoryview(ring)
     try:
-        at = 0
+        at = _RING_AT   # (not the header before the ring: the child's tail, which it writes)
         while at < len(view):
             part = view[at:]
             try:
@@ -439,6 +458,7 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
         self._health_key: Any = None
         self._closed = False
         self.child_cpu_s: float | None = None
+        self.ready = threading.Event()   # set once the child has opened the file and said so
         self._reader = threading.Thread(target=self._read, name="core-recorder-status", daemon=True)
         self._reader.start()
 
@@ -449,6 +469,7 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
             if msg is None:
                 break
             if msg[0] == "ready":
+                self.ready.set()
                 continue
             if msg[0] == "error":   # the file could not be opened after all: the recording stops
                 with self._lock:
@@ -504,8 +525,6 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
             for pos, ns, item in batch:
                 if item[0] == "tick":
                     item = ("rec", "tick", item[1], item[3](*item[2]))
-                elif item[0] == "fix":
-                    item = ("rec", "fix", item[1].t, item[2](item[1]))
                 try:
                     _send(self._out, ("items", pos, [(pos, ns, item)]))
                 except Exception:  # noqa: BLE001 - what cannot be sent is counted, never raised
@@ -610,7 +629,8 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
 
     def write_tick(self, t: float, parts: tuple, to_record: Any) -> None:
         """The tick kept, as the engine hands it (after its poll: :meth:`inputs`); every
-        ``HAND_OVER_TICKS`` ticks or ``HAND_OVER_S`` of wall time their numbers written into
+        ``2 * HAND_OVER_TICKS`` entries kept (a tick and its poll each one: some
+        ``HAND_OVER_TICKS`` ticks) or ``HAND_OVER_S`` of wall time their numbers written into
         the ring (:meth:`_write_ring`) and the child told."""
         pend = self._pend
         pend.append((t, parts))
@@ -625,7 +645,10 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
         no tick after it alone; a tick the ring cannot hold as numbers (a value neither float
         nor None among the errors, a layout other than the engine's), or a poll with a field
         that is no number, built here and handed over through the pipe in its place. Written
-        a batch at a time, so that this runs warm (module docstring)."""
+        a batch at a time, so that this runs warm (module docstring). An entry that raises on
+        its way (a record that cannot be built, a frame that cannot be handed over) is counted
+        dropped (``records_dropped``, with its tick's poll if that was not written yet) and the
+        rest go on: the tick that hands over never raises for the recording."""
         if self._filling is not None:   # (done long before: its ~8 MB take some ms)
             self._filling.join()
             self._filling = None
@@ -634,76 +657,81 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
         names, ring, to_record = self._names, self._ring, self._to_record
         poll = None
         for entry in pend:
-            kind = len(entry)
-            if kind == 3:   # a poll
-                if poll is not None:   # the one before it had no tick: alone
-                    self._ring_poll(poll)
-                poll = self._poll_entry(*entry)
-                continue
-            if kind == 4:   # a fix, through the pipe after the poll before it (alone)
-                if poll is not None:
-                    self._ring_poll(poll)
-                    poll = None
-                fix, fix_record = entry[0], entry[1]
-                try:
-                    record = fix_record(fix)
-                except Exception:  # noqa: BLE001 - as the writer thread: counted, never raised
-                    self._dropped_loop += 1
-                    continue
-                self._put(("rec", "fix", fix.t, record))
-                continue
-            if self._stopped:
-                self._dropped_loop += 1 if poll is None else 2
-                poll = None
-                continue
-            t, parts = entry
             try:
-                mode, counts, est, tau, errors = parts
-                e0, e1, e2, e3 = ev = errors.values()
-                if type(e0) is float and type(e1) is float and type(e2) is float and type(e3) is float:
-                    none = 0.0
-                else:
-                    none = 0
-                    for i, v in enumerate(ev):
-                        if v is None:
-                            none |= 1 << i
-                        elif type(v) is not float:
-                            raise TypeError(v)
-                    e0, e1, e2, e3 = (0.0 if v is None else v for v in ev)
-                    none = float(none)
-                m = names.get(mode)
-                if m is None:
-                    m = self._name(mode)
-                ekeys = tuple(errors)
-                ek = names.get(ekeys)
-                if ek is None:
-                    ek = self._name(ekeys)
-                e = (1.0, *_estimate_fields(est)) if est is not None else _NO_ESTIMATE
-                if poll is None:
-                    off = self._room(288)
-                    if off < 0:
+                kind = len(entry)
+                if kind == 3:   # a poll
+                    if poll is not None:   # the one before it had no tick: alone
+                        self._ring_poll(poll)
+                        poll = None
+                    poll = self._poll_entry(*entry)
+                    continue
+                if kind == 4:   # a fix, through the pipe after the poll before it (alone)
+                    if poll is not None:
+                        self._ring_poll(poll)
+                        poll = None
+                    fix, fix_record = entry[0], entry[1]
+                    try:
+                        record = fix_record(fix)
+                    except Exception:  # noqa: BLE001 - as the writer thread: counted, never raised
                         self._dropped_loop += 1
                         continue
-                    _TICK_HEAD.pack_into(ring, off, _TICK, t, m, ek, *counts, *e, *tau,
-                                         e0, e1, e2, e3, none, *_NO_POLL)
-                    self._head += 288
-                else:
-                    (num, getters, _, row, nbytes), pt, armed, samples = poll
-                    off = self._room(288 + nbytes)
-                    if off < 0:
-                        self._dropped_loop += 2
+                    self._put(("rec", "fix", fix.t, record))
+                    continue
+                if self._stopped:
+                    self._dropped_loop += 1 if poll is None else 2
+                    poll = None
+                    continue
+                t, parts = entry
+                try:
+                    mode, counts, est, tau, errors = parts
+                    e0, e1, e2, e3 = ev = errors.values()
+                    if type(e0) is float and type(e1) is float and type(e2) is float and type(e3) is float:
+                        none = 0.0
+                    else:
+                        none = 0
+                        for i, v in enumerate(ev):
+                            if v is None:
+                                none |= 1 << i
+                            elif type(v) is not float:
+                                raise TypeError(v)
+                        e0, e1, e2, e3 = (0.0 if v is None else v for v in ev)
+                        none = float(none)
+                    m = names.get(mode)
+                    if m is None:
+                        m = self._name(mode)
+                    ekeys = tuple(errors)
+                    ek = names.get(ekeys)
+                    if ek is None:
+                        ek = self._name(ekeys)
+                    e = (1.0, *_estimate_fields(est)) if est is not None else _NO_ESTIMATE
+                    if poll is None:
+                        off = self._room(288)
+                        if off < 0:
+                            self._dropped_loop += 1
+                            continue
+                        _TICK_HEAD.pack_into(ring, off, _TICK, t, m, ek, *counts, *e, *tau,
+                                             e0, e1, e2, e3, none, *_NO_POLL)
+                        self._head += 288
+                    else:
+                        (num, getters, _, row, nbytes), pt, armed, samples = poll
+                        off = self._room(288 + nbytes)
+                        if off < 0:
+                            self._dropped_loop += 2
+                            poll = None
+                            continue
+                        row.pack_into(ring, off, _TICK, t, m, ek, *counts, *e, *tau, e0, e1, e2, e3,
+                                      none, num, pt, armed, *_chain(map(_fields_of, getters, samples)))
+                        self._head += 288 + nbytes
                         poll = None
-                        continue
-                    row.pack_into(ring, off, _TICK, t, m, ek, *counts, *e, *tau, e0, e1, e2, e3,
-                                  none, num, pt, armed, *_chain(map(_fields_of, getters, samples)))
-                    self._head += 288 + nbytes
-                    poll = None
-            except (TypeError, ValueError, AttributeError, struct.error):
-                if poll is not None:   # its poll first, alone (or through the pipe)
-                    self._ring_poll(poll)
-                    poll = None
-                # (self._batch: a wait for the ring's room hands the batch over, and a new one begins)
-                self._batch.append((self._head, 0, ("tick", t, (to_record(*parts),), _built)))
+                except (TypeError, ValueError, AttributeError, struct.error):
+                    if poll is not None:   # its poll first, alone (or through the pipe)
+                        self._ring_poll(poll)
+                        poll = None
+                    # (self._batch: a wait for the ring's room hands the batch over, and a new one begins)
+                    self._batch.append((self._head, 0, ("tick", t, (to_record(*parts),), _built)))
+            except Exception:  # noqa: BLE001 - as the writer thread: counted, never raised
+                self._dropped_loop += 1 if poll is None else 2   # (a poll not yet written too)
+                poll = None
         if poll is not None:   # (a hand-over between a poll and its tick: an item of the pipe)
             self._ring_poll(poll)
 
@@ -876,6 +904,29 @@ class _Tap(TapLink):
 
 
 # ---------------------------------------------------------------------- the child process
+
+def _take_batch(ring: Any, rec: Any, msg: tuple) -> None:
+    """One hand-over ``("items", head, batch)`` taken in the child: each of the pipe's items
+    fed to ``rec`` (a :class:`_ChildRecorder`) in its place among the ring's records (those
+    before its head read first, by ``ring``, a :class:`_RingReader`, or None: no ring), a
+    name told kept, a poll's frames put together again; then the ring read up to ``head``
+    and the batch's end (``_after_batch``: a chunk closed every flush_s, the rate). The
+    child's main and ``bench/bench_record.py --child`` alike."""
+    _, head, batch = msg
+    for pos, ns, item in batch:   # each in its place among the ring's records
+        if ring is not None:
+            ring.read(pos)
+        if item[0] == "name":
+            ring.names[int(item[1])] = item[2]
+        else:
+            if item[0] == "poll" and ring is not None:
+                item = ring.frames(item)
+            rec.feed(ns, item)
+    if ring is not None:
+        ring.read(head)
+    rec._after_batch()
+
+
 def _child() -> int:
     """``python -m core.recording.process``: the recorder's writing half (module docstring)."""
     import signal
@@ -916,19 +967,7 @@ def _child() -> int:
             if rec._anchor is None:
                 rec._anchor = msg[1]
             continue
-        _, head, batch = msg
-        for pos, ns, item in batch:   # each in its place among the ring's records
-            if ring is not None:
-                ring.read(pos)
-            if item[0] == "name":
-                ring.names[int(item[1])] = item[2]
-            else:
-                if item[0] == "poll" and ring is not None:
-                    item = ring.frames(item)
-                rec.feed(ns, item)
-        if ring is not None:
-            ring.read(head)
-        rec._after_batch()   # a chunk closed every flush_s, the status row, the rate
+        _take_batch(ring, rec, msg)   # the items in their places, a chunk closed every flush_s
         rec.report()
     rec.close()
     rec.report(force=True)
@@ -1112,13 +1151,13 @@ class _RingReader:
     def _tick_record(self, v: tuple) -> dict:
         """The tick record of a ring's tick row ``v`` (``_TICK_HEAD``'s values), by
         :func:`core.recording.base.tick_record` and ``estimate_record``."""
-        est = estimate_record(*v[10:24]) if v[9] else None
-        ev = v[28:32]
-        none = int(v[32])
+        est = estimate_record(*v[_R_EST]) if v[_R_HAS_EST] else None
+        ev = v[_R_ERR]
+        none = int(v[_R_NONE])
         if none:
             ev = [None if none >> i & 1 else e for i, e in enumerate(ev)]
-        return tick_record(self.names[int(v[2])], tuple(map(int, v[4:9])), est, list(v[24:28]),
-                           dict(zip(self.names[int(v[3])], ev)))
+        return tick_record(self.names[int(v[_R_MODE])], tuple(map(int, v[_R_COUNTS])), est,
+                           list(v[_R_TAU]), dict(zip(self.names[int(v[_R_EKEYS])], ev)))
 
     def _tick_template(self, key: tuple) -> str | None:
         """The ``sonarservo.Tick`` message's text of the ticks whose mode, errors' keys, estimate
@@ -1129,14 +1168,14 @@ class _RingReader:
         as the encoder writes it: ``float.__repr__``) or ``%d`` (a count). None where the
         marks' text cannot be told from the rest (the slow way then: :meth:`_tick_bytes`)."""
         m, ek, has_est, valid, none = key
-        row = [0.0] * 33
-        row[1:4] = [_TICK_F, m, ek]
-        row[4:9] = [_TICK_N] * 5
-        row[9] = 1.0 if has_est else 0.0
-        row[10:23] = [_TICK_F] * 13
-        row[23] = valid
-        row[24:32] = [_TICK_F] * 8
-        row[32] = float(none)
+        row = [0.0] * (_R_NONE + 1)
+        row[_R_T], row[_R_MODE], row[_R_EKEYS] = _TICK_F, m, ek
+        row[_R_COUNTS] = [_TICK_N] * 5
+        row[_R_HAS_EST] = 1.0 if has_est else 0.0
+        row[_R_EST_F] = [_TICK_F] * (len(ESTIMATE_FIELDS) - 1)
+        row[_R_VALID] = valid
+        row[_R_TAU] = row[_R_ERR] = [_TICK_F] * 4
+        row[_R_NONE] = float(none)
         f_text, n_text = repr(_TICK_F), repr(_TICK_N)
         text = build_tick_bytes(_TICK_F, self._tick_record(tuple(row))).decode()
         n_f = 1 + (13 if has_est else 0) + 4 + 4 - bin(none).count("1")
@@ -1149,19 +1188,21 @@ class _RingReader:
         :func:`core.recording.build.tick_bytes` of its record (:meth:`_tick_record`), written
         into its template (:meth:`_tick_template`) without the record's dicts where every
         number in it is finite (their sum is); else from the record, as before."""
-        none = int(v[32])
-        key = (v[2], v[3], v[9] != 0.0, v[23] != 0.0 if v[9] else False, none)
+        none = int(v[_R_NONE])
+        key = (v[_R_MODE], v[_R_EKEYS], v[_R_HAS_EST] != 0.0,
+               v[_R_VALID] != 0.0 if v[_R_HAS_EST] else False, none)
         text = self._ticks.get(key, False)
         if text is False:
             text = self._ticks[key] = self._tick_template(key)
         if text is not None:
-            ev = v[28:32]
+            ev = v[_R_ERR]
             if none:
                 ev = tuple(e for i, e in enumerate(ev) if not none >> i & 1)
-            vals = (v[1], *v[4:9], *v[10:23], *v[24:28], *ev) if v[9] else (v[1], *v[4:9], *v[24:28], *ev)
+            vals = ((v[_R_T], *v[_R_COUNTS], *v[_R_EST_F], *v[_R_TAU], *ev) if v[_R_HAS_EST]
+                    else (v[_R_T], *v[_R_COUNTS], *v[_R_TAU], *ev))
             if _isfinite(sum(vals)):   # a NaN or an infinity anywhere makes the sum one
                 return (text % vals).encode()
-        return build_tick_bytes(v[1], self._tick_record(v))
+        return build_tick_bytes(v[_R_T], self._tick_record(v))
 
     def _poll_template(self, sig: int, armed: bool, bools: tuple) -> tuple | None:
         """The messages of a poll whose samples' classes are the name ``sig``, ``armed``, its
@@ -1213,11 +1254,13 @@ class _RingReader:
         if any("\x00" in x for x in texts):
             return None
         at = _TICK_HEAD.size // 8   # the poll's fields follow the tick's numbers
-        order = [34] + [at + i for x in samples for i in x[5]]
-        order += [1, *range(4, 9), *(range(10, 23) if has_est else ()), *range(24, 28),
-                  *(28 + i for i in range(4) if not none >> i & 1)]
+        def at_(part: slice) -> range:
+            return range(part.start, part.stop)
+        order = [_R_PT] + [at + i for x in samples for i in x[5]]
+        order += [_R_T, *at_(_R_COUNTS), *(at_(_R_EST_F) if has_est else ()), *at_(_R_TAU),
+                  *(_R_ERR_AT + i for i in range(4) if not none >> i & 1)]
         return ("\x00".join(texts), operator.itemgetter(*order),
-                operator.itemgetter(34, *(at + x[3] for x in samples), 1),
+                operator.itemgetter(_R_PT, *(at + x[3] for x in samples), _R_T),
                 (S.POLL_TOPIC, *(x[0] for x in samples), S.TICK_TOPIC),
                 (S.POLL_SCHEMA, *(x[1] for x in samples), S.TICK_SCHEMA))
 
@@ -1227,8 +1270,9 @@ class _RingReader:
         got = self._keys.get(sig)
         if got is None:
             at = _TICK_HEAD.size // 8
-            got = self._keys[sig] = operator.itemgetter(2, 3, 9, 23, 32, 33, 35,
-                                                        *(at + i for i in self._bools(sig)))
+            got = self._keys[sig] = operator.itemgetter(
+                _R_MODE, _R_EKEYS, _R_HAS_EST, _R_VALID, _R_NONE, _R_SIG, _R_ARMED,
+                *(at + i for i in self._bools(sig)))
         return got
 
     def _poll_msgs(self, sig: int, at: int, t: float, armed: bool) -> list | None:
@@ -1276,7 +1320,8 @@ class _RingReader:
             if code == _TICK or code == _POLL:
                 if code == _TICK:
                     v = _TICK_HEAD.unpack_from(mm, off)
-                    sig, pt, armed, at = int(v[33]), v[34], v[35] != 0.0, off + _TICK_HEAD.size
+                    sig, pt, armed = int(v[_R_SIG]), v[_R_PT], v[_R_ARMED] != 0.0
+                    at = off + _TICK_HEAD.size
                     tail += _TICK_HEAD.size
                     if sig >= 0:   # a tick with its poll (nearly every row): one format of the two
                         fields = self._layout(sig)[0]
@@ -1290,7 +1335,7 @@ class _RingReader:
                             msgs += zip(topics, schemas, times(row), (text % get(row)).encode().split(b"\x00"))
                             ends.append(len(msgs) - 1)   # the poll's item, then the tick's
                             ends.append(len(msgs))
-                            last_t = v[1]
+                            last_t = v[_R_T]
                             tail += fields.size
                             continue
                 else:
@@ -1309,9 +1354,9 @@ class _RingReader:
                         self.rec.feed(None, ("poll", pt, armed, self._samples(sig, at), 0, 0))
                     last_t = pt
                 if code == _TICK:
-                    msgs.append((S.TICK_TOPIC, S.TICK_SCHEMA, v[1], self._tick_bytes(v)))
+                    msgs.append((S.TICK_TOPIC, S.TICK_SCHEMA, v[_R_T], self._tick_bytes(v)))
                     ends.append(len(msgs))
-                    last_t = v[1]
+                    last_t = v[_R_T]
             elif code == _PIXELS:   # a frame's, kept for the frame that comes through the pipe
                 n = int(_PIXELS_HEAD.unpack_from(mm, off)[1])
                 at = off + _PIXELS_HEAD.size

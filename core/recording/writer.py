@@ -497,9 +497,18 @@ class McapRecorder(LoopPaced, FrameSelection, EngineRecorder):
             return self._last_ns
         if self._anchor is None:  # no engine attached (yet): the calendar from the first message
             self._anchor = (time.time_ns(), float(t))
-        wall_ns, t0 = self._anchor
-        self._last_ns = max(0, wall_ns + int(round((float(t) - t0) * 1e9)))
+        self._last_ns = log_time_ns(self._anchor, t, self._last_ns)
         return self._last_ns
+
+    def _count_built(self, k: int, nbytes: int, latest: float | None) -> None:
+        """``k`` messages of ``nbytes`` bytes written into the chunk in progress, the latest
+        finite core time among them ``latest`` (None: none), counted (their sequence numbers
+        are the caller's)."""
+        self._made += k
+        self._built += k
+        self._built_bytes += nbytes
+        if latest is not None and (self._built_t is None or latest > self._built_t):
+            self._built_t = latest
 
     def _msg(self, topic: str, schema: dict, t: float, msg: dict, ns: int | None = None) -> None:
         """One message written (:meth:`_msgs`)."""
@@ -514,6 +523,7 @@ class McapRecorder(LoopPaced, FrameSelection, EngineRecorder):
         uncompressed), so that what is counted written is what the file holds."""
         w = self._w
         add, channels, log_ns, finite = w.add_message, self._channels, self._log_ns, math.isfinite
+        count = self._count_built
         image = S.IMAGE_TOPIC
         for topic, schema, t, msg, ns in messages:
             if ns is None:
@@ -527,13 +537,9 @@ class McapRecorder(LoopPaced, FrameSelection, EngineRecorder):
             seq = self._seq
             add(cid, ns, data, ns, seq)
             self._seq = seq + 1
-            self._made += 1
-            self._built += 1
-            self._built_bytes += len(data)
+            count(1, len(data), float(t) if t is not None and finite(t) else None)
             if topic == S.SONAR_TOPIC:
                 self.frames += 1
-            if t is not None and finite(t) and (self._built_t is None or t > self._built_t):
-                self._built_t = float(t)
             if topic == image or w.size > CHUNK_BYTES:
                 self._chunk_out()
 
@@ -543,8 +549,9 @@ class McapRecorder(LoopPaced, FrameSelection, EngineRecorder):
         :meth:`_write_item` of each item would write them (a lossless recorder's: their log
         times the start's wall clock plus core time) in one pass: the log times and channels
         here, the records packed by :meth:`ChunkedWriter.add_messages`, the counters once, a
-        chunk closed past ``CHUNK_BYTES`` as :meth:`_msgs` closes it. The lockstep child's way
-        with a ring read's ticks and polls (core.recording.process). A file that cannot be
+        chunk closed past ``CHUNK_BYTES``. For ticks' and polls' messages only (the lockstep
+        child's way with a ring read's: core.recording.process): a sonar image, which
+        :meth:`_msgs` puts in a chunk of its own, is not looked for here. A file that cannot be
         written stops the recording, the item whose message could not be written and those
         after it counted dropped, as :meth:`_write_item` counts them."""
         if self.failure is not None:
@@ -555,41 +562,33 @@ class McapRecorder(LoopPaced, FrameSelection, EngineRecorder):
             return
         if not self.lossless or self._anchor is None or not self._tf_done:
             raise RuntimeError("write_encoded: a lossless recorder's, after its first item")
-        wall, t0 = self._anchor
-        self._seq_at = self._seq
+        seq_at = self._seq   # the sequence number of the batch's first message
         channels = self._channels
         try:
-            # nearly every batch: its channels known, its core times finite (its log times >= 0):
-            # each column in one go
+            # nearly every batch: its channels known: each column in one go
             topics, schemas, ts, datas = zip(*msgs)
             cids = list(map(channels.get, topics))
-            nss = None
             if None not in cids:
-                try:   # _log_ns's: the anchor's wall clock plus core time
-                    nss = [wall + round((t - t0) * 1e9) for t in ts]
-                except (ValueError, OverflowError, TypeError):
-                    pass
-            if nss is not None and min(nss) >= 0:
-                self._last_ns = nss[-1]
+                anchor, last, nss = self._anchor, self._last_ns, []
+                for t in ts:
+                    last = log_time_ns(anchor, t, last)
+                    nss.append(last)
                 self._add_encoded(cids, nss, list(ts), list(datas), 0)
+                self._last_ns = last
             else:
                 self._encoded_each(msgs)
         except OSError as exc:   # the file cannot be written (a full disk): the recording stops
             self._fail(exc)
-            at = self._seq - self._seq_at   # the messages of this batch in the chunk lost with it
+            at = self._seq - seq_at   # the messages of this batch in the chunk lost with it
             self._dropped_writer += len(ends) - bisect.bisect_right(ends, at - 1)
         except Exception as exc:  # noqa: BLE001 - a message the writer cannot take: counted, go on
             self.error = f"{type(exc).__name__}: {exc}"
-            self._dropped_writer += len(ends) - bisect.bisect_right(ends, self._seq - self._seq_at)
-
-    _seq_at = 0   # the sequence number of the batch's first message (write_encoded)
+            self._dropped_writer += len(ends) - bisect.bisect_right(ends, self._seq - seq_at)
 
     def _encoded_each(self, msgs: list) -> None:
         """:meth:`write_encoded` message by message: a batch with a channel not yet registered
-        (its record goes in after the messages before it) or a time no log time is taken of
-        (none finite: the one before's, as :meth:`_log_ns` has it; before the start: 0)."""
-        wall, t0 = self._anchor
-        channels, last = self._channels, self._last_ns
+        (its record goes in after the messages before it)."""
+        anchor, channels, last = self._anchor, self._channels, self._last_ns
         cids, nss, ts, datas, done = [], [], [], [], 0
         for topic, schema, t, data in msgs:
             cid = channels.get(topic)
@@ -597,20 +596,13 @@ class McapRecorder(LoopPaced, FrameSelection, EngineRecorder):
                 done = self._add_encoded(cids, nss, ts, datas, done)
                 cids, nss, ts, datas = [], [], [], []
                 cid = self._channel(topic, schema)
-            try:
-                ns = wall + round((t - t0) * 1e9)
-            except (ValueError, OverflowError, TypeError):
-                ns = last
-            else:
-                if ns < 0:
-                    ns = 0
-                last = ns
+            last = log_time_ns(anchor, t, last)
             cids.append(cid)
-            nss.append(ns)
+            nss.append(last)
             ts.append(t)
             datas.append(data)
-        self._last_ns = last
         self._add_encoded(cids, nss, ts, datas, done)
+        self._last_ns = last
 
     def _add_encoded(self, cids: list, nss: list, ts: list, datas: list, done: int) -> int:
         """:meth:`write_encoded`'s messages (channels, log times, core times, data) into the
@@ -623,12 +615,7 @@ class McapRecorder(LoopPaced, FrameSelection, EngineRecorder):
             whole = k == len(datas)
             ts_k, datas_k = (ts, datas) if whole else (ts[:k], datas[:k])
             self._seq += k
-            self._made += k
-            self._built += k
-            self._built_bytes += sum(map(len, datas_k))
-            latest = _latest(ts_k)
-            if latest is not None and (self._built_t is None or latest > self._built_t):
-                self._built_t = latest
+            self._count_built(k, sum(map(len, datas_k)), _latest(ts_k))
             cids, nss, ts, datas = ([], [], [], []) if whole else (cids[k:], nss[k:], ts[k:], datas[k:])
             if w.size > CHUNK_BYTES:
                 self._chunk_out()
@@ -776,6 +763,18 @@ class McapRecorder(LoopPaced, FrameSelection, EngineRecorder):
                                      line=lambda: self._seq, png=self.png_images))
         finally:  # its frames free their places, written or not (a lossless loop waits on them)
             self._pending_frames -= frames_in(item)
+
+
+def log_time_ns(anchor: tuple, t: Any, last: int) -> int:
+    """A message's log time, ns: the start's wall clock plus core time (``anchor``: the wall
+    clock, ns, at core time ``t0``, s; module docstring), never before the epoch (0); a core
+    time that has none (None, NaN, an infinity) takes ``last``, the message before's."""
+    wall_ns, t0 = anchor
+    try:
+        ns = wall_ns + round((float(t) - t0) * 1e9)
+    except (ValueError, OverflowError, TypeError):
+        return last
+    return ns if ns > 0 else 0
 
 
 def _latest(ts: list) -> float | None:
