@@ -313,9 +313,10 @@ _N_STATE = 46
 _RT, _RV1X, _RV1Y, _RV1Z, _RR, _RPHI, _RTHETA, _RXX, _RPSI, _RXDOT = range(10)
 _RING_COLUMNS = 10
 _RING_ROWS = 256
-#: propagate_state's codes for what it leaves to Python: the ring full, a time before the last
-#: tick's
-_FULL, _BACKWARDS = 1, 2
+#: the compiled calls' codes for what they leave to Python (:func:`propagate_state`,
+#: :func:`restart_at_fix`; 0, done): the ring full (nothing changed: to be grown), a time
+#: before the last tick's (propagate), a fix older than the history (restart)
+_FULL, _BACKWARDS, _BEFORE_HISTORY = 1, 2, 3
 
 
 @njit(cache=True)
@@ -486,8 +487,8 @@ def restart_at_fix(tc: float, x: float, psi: float, st: np.ndarray, ring: np.nda
     Returns
     -------
     int
-        0, restarted; 1, ``tc`` older than the history (nothing changed); 2, the ring full
-        (nothing changed: to be grown).
+        0, restarted; ``_BEFORE_HISTORY``, ``tc`` older than the history (nothing changed);
+        ``_FULL``, the ring full (nothing changed: to be grown).
     """
     h, n = int(st[_HEAD]), int(st[_N])
     if n == 0 or tc >= ring[h + n - 1, _RT]:
@@ -499,15 +500,15 @@ def restart_at_fix(tc: float, x: float, psi: float, st: np.ndarray, ring: np.nda
             st[_N] -= 1.0
         else:
             if not _room(st, ring):
-                return 2
+                return _FULL
             v1x, v1y, v1z, r, phi, theta, _, _, _, _, _ = dead_reckoning_inputs(tc, st)
         _append(st, ring, tc, v1x, v1y, v1z, r, phi, theta, x, psi,
                 distance_rate(psi, phi, theta, (v1x, v1y, v1z)))
         return 0
     if tc < ring[h, _RT]:
-        return 1
+        return _BEFORE_HISTORY
     if not _room(st, ring):   # (one row more than before when tc falls between two ticks)
-        return 2
+        return _FULL
     h = int(st[_HEAD])
     k = h
     while ring[k, _RT] < tc:   # first tick at/after tc (times ascend; the last is after it)
@@ -974,10 +975,10 @@ class WallEstimator:
             return self._refuse(f"fix captured at {tc:.3f} s is not newer than the last "
                                 f"applied one ({self._fix_t:.3f} s)")
         code = restart_at_fix(tc, x, psi, self._st, self._ring)
-        if code == 2:   # (the ring full, nothing changed)
+        if code == _FULL:   # (nothing changed)
             self._grow()
             code = restart_at_fix(tc, x, psi, self._st, self._ring)
-        if code == 1:
+        if code == _BEFORE_HISTORY:
             st, ring = self._st, self._ring
             return self._refuse(f"fix captured at {tc:.3f} s is older than the kept "
                                 f"history (from {float(ring[int(st[_HEAD]), _RT]):.3f} s)")
