@@ -974,7 +974,8 @@ class WallEstimator:
         if tc <= self._fix_t:
             return self._refuse(f"fix captured at {tc:.3f} s is not newer than the last "
                                 f"applied one ({self._fix_t:.3f} s)")
-        code = restart_at_fix(tc, x, psi, self._st, self._ring)
+        var = (float(variance[0]), float(variance[1]))   # (before the restart: a bad one
+        code = restart_at_fix(tc, x, psi, self._st, self._ring)   # raises, nothing changed)
         if code == _FULL:   # (nothing changed)
             self._grow()
             code = restart_at_fix(tc, x, psi, self._st, self._ring)
@@ -983,7 +984,7 @@ class WallEstimator:
             return self._refuse(f"fix captured at {tc:.3f} s is older than the kept "
                                 f"history (from {float(ring[int(st[_HEAD]), _RT]):.3f} s)")
         self._fix_t = tc
-        self._fix_var = (float(variance[0]), float(variance[1]))
+        self._fix_var = var
         self.fixes_applied += 1
         return True
 

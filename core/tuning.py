@@ -361,11 +361,11 @@ class TuningJournal:
         ones the journal holds). Returns a command for the engine to apply (a step test's
         return) or None."""
         if setpoint is not self._objs[0] or gains is not self._objs[1]:  # replaced on a change
-            self._objs = (setpoint, gains)
             params = {**setpoint.as_dict(), **gains.as_dict()}
             if self._seg is None or any(abs(v - self._seg.params.get(k, math.inf)) > _EPS
                                         for k, v in params.items()):
                 self._new_segment(t, params, fixes_rejected)
+            self._objs = (setpoint, gains)   # (after: an as_dict that raised leaves it as was)
         seg = self._seg
         seg.t_last = t
         if not taken:

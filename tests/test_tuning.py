@@ -449,3 +449,26 @@ def test_the_law_taking_its_tick_into_the_journal_gives_the_figures_of_the_journ
     assert fused.tuning.telemetry() == alone.tuning.telemetry()
     # and the engines flew the same: the law's figures are the journal's business only
     assert fused.tau.tolist() == alone.tau.tolist() and fused.t == alone.t
+
+
+def test_a_setpoint_whose_figures_raise_leaves_the_journal_as_before_the_tick():
+    """``as_dict`` raising on the first tick: the journal holds no setpoint it has no segment
+    for (law_segment none, not an AttributeError), and the next tick raises the same error
+    again instead of a missing segment's; a good setpoint after it opens the segment."""
+    from core.tuning import TuningJournal
+    from core.control import Gains, Setpoint
+
+    class _Broken:
+        def as_dict(self):
+            raise ValueError("setpoint: x_d 'abc' is not a number")
+
+    j = TuningJournal((40.0, 20.0, 40.0, 8.0), settle_s=5.0)
+    bad, g = _Broken(), Gains()
+    for t in (0.0, 0.02):
+        with pytest.raises(ValueError, match="x_d"):
+            j.on_tick(t, "SERVOING", bad, g, {}, np.zeros(4), np.zeros(4, bool), 0)
+        assert j.law_segment == (None, None, None)
+    sp = Setpoint()
+    j.on_tick(0.04, "SERVOING", sp, g, {}, np.zeros(4), np.zeros(4, bool), 0)
+    held_sp, held_g, stats = j.law_segment
+    assert held_sp is sp and held_g is g and j._seg.t0 == 0.04 and stats is j._seg.stats
