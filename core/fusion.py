@@ -909,10 +909,12 @@ class WallEstimator:
             else:
                 self._restamp_fix(t)
             code = propagate_state(t, self._st, self._ring)
-        return self.estimate()
+        return self._estimate()
 
-    def estimate(self) -> Estimate:
-        """The last tick's estimate (:meth:`propagate`'s), made from :attr:`_st`."""
+    def _estimate(self) -> Estimate:
+        """The last tick's estimate, made from :attr:`_st`: valid only right after
+        :meth:`propagate` wrote it there (a :meth:`restore` or a fix leaves the last tick's
+        figures in place until the next propagate), hence its caller only."""
         (t, x, psi, z, ydot, u, v, w, r, phi, theta, age, var_x, var_psi, code, num,
          dr) = self._est_v.tolist()
         est = _new(Estimate)   # Estimate(t, x, psi, ...): its __dict__ at once (_new above)
