@@ -284,7 +284,7 @@ class ModeLadder:
                                 walk.index(stage), blocks.index(block), rows.index(entry)))
                         return
             if holds is not None and holds(self, s) is not None:
-                if self.calm_ticks and holds.__name__ in STILL:   # (else no calm: _calm_after)
+                if self.calm_ticks:   # (a holds with no STILL rule: none, _calm_after's check)
                     self._calm = self._calm_after(mode, s, (walk.index(stage), None, None))
                 return
         if self.calm_ticks:
