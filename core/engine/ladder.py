@@ -76,10 +76,10 @@ class ModeLadder:
         the ``mode`` record, the alert (the row's own level, else the mode's start alert,
         else the old mode's exit alert: :class:`core.modes.ModeProps`) and the lost-wall
         clock (``ModeProps.lost_clock``)."""
+        if self._is_as_now(mode, reason):
+            return
         ms = self.mode_state
         old = ms.mode
-        if mode == old and reason == ms.reason:
-            return
         self._calm = None
         props = self.mode_table.props
         ms.mode, ms.reason = mode, reason
@@ -102,6 +102,18 @@ class ModeLadder:
             ms.lost = _replace(lost, since=None, level="")
 
     _set_mode = set_mode   # (the name the fix path and older callers use)
+
+    def _is_as_now(self, mode: str | None, reason: str) -> bool:
+        """``mode`` and ``reason`` the ones the engine is in: :meth:`set_mode` does nothing."""
+        ms = self.mode_state
+        return mode == ms.mode and reason == ms.reason
+
+    def _takes_no_effect(self, row: Transition, reason: str) -> bool:
+        """Taking ``row`` with ``reason`` (:meth:`_take`) changes nothing and ends the walk:
+        a settling row with no enter or then action into the mode with its own reason (the
+        mode change :meth:`set_mode` leaves undone; a row with no mode alerts)."""
+        return (row.settles and not row.enter and not row.then and row.to is not None
+                and self._is_as_now(row.to, reason))
 
     def _take(self, row: Transition, reason: str, s: Situation | None) -> None:
         """Take ``row``: its enter action, the mode change (or, for a row with no mode, its
@@ -276,8 +288,7 @@ class ModeLadder:
                     if reason is not None:
                         # (a settling row into the mode with its own reason changes nothing:
                         # set_mode does nothing; the walk ends there, as at a holds)
-                        still = (row.settles and row.to == mode and not row.enter
-                                 and not row.then and reason == self.mode_state.reason)
+                        still = self._takes_no_effect(row, reason)
                         self._walk_on(k, i, row, reason, s)
                         if still and self.calm_ticks:
                             self._calm = self._calm_after(mode, s, (
