@@ -612,6 +612,23 @@ class _Kept:
         self.set(obj, value)
 
 
+class _Figure:
+    """A figure of :class:`WallEstimator` kept only in its array :attr:`WallEstimator._st`
+    at ``index`` (a data descriptor): the compiled calls and the Python side read the one
+    copy, so a figure set after construction changes both alike."""
+
+    __slots__ = ("index",)
+
+    def __init__(self, index: int) -> None:
+        self.index = index
+
+    def __get__(self, obj, cls=None):
+        return self if obj is None else float(obj._st[self.index])
+
+    def __set__(self, obj, value) -> None:
+        obj._st[self.index] = float(value)
+
+
 class WallEstimator:
     """Fuses sonar fixes with DVL, gyro, attitude and depth (paper II-B-2).
 
@@ -655,6 +672,12 @@ class WallEstimator:
                         ("max_fix_age_s", max_fix_age_s), ("history_s", history_s)):
             if not (isinstance(v, (int, float)) and v > 0 and math.isfinite(v)):
                 raise ValueError(f"{name}: {v!r} must be a positive number of seconds")
+        #: the estimator's state, one array (the layout above :func:`dead_reckoning_inputs`):
+        #: the last tick's estimate, the latest samples' floats, these figures (their one
+        #: copy: :class:`_Figure`), the last fix, the history's place in :attr:`_ring`;
+        #: updated in place by the compiled propagate
+        self._st = np.zeros(_N_STATE)
+        self._st[_POWER] = VARIANCE_POWER
         self.dr_sigma_v_mps = positive("dr_sigma_v_mps", dr_sigma_v_mps)
         self.dr_sigma_r = math.radians(positive("dr_sigma_r_deg_s", dr_sigma_r_deg_s))
         self.depth_gate_m = positive("depth_gate_m", depth_gate_m)
@@ -664,10 +687,6 @@ class WallEstimator:
         self.depth_refused = 0
         self.depth_jumps = 0  # depth steps taken after depth_reacquire_s of refusals
         self.last_depth_refusal = ""
-        #: the estimator's state, one array (the layout above :func:`dead_reckoning_inputs`):
-        #: the last tick's estimate, the latest samples' floats, these figures, the last fix,
-        #: the history's place in :attr:`_ring`; updated in place by the compiled propagate
-        self._st = np.zeros(_N_STATE)
         #: the same array as a memoryview, for the intake's stores (~50 ns a float against
         #: numpy's ~110)
         self._stv = memoryview(self._st)
@@ -686,7 +705,6 @@ class WallEstimator:
         self._att = None         # (AttitudeSample)
         self._depth = None       # (DepthSample)
         self._fix_t = -math.inf
-        self._figures()
         self.fixes_applied = 0
         self.fixes_refused = 0
         self.last_refusal = ""
@@ -707,18 +725,23 @@ class WallEstimator:
     def restore(self, state: dict) -> None:
         """Take back what :meth:`state` gave."""
         for k, v in state.items():
-            setattr(self, k, v)
-        self._figures()
+            setattr(self, k, v)   # (the figures into _st by their descriptors)
 
-    def _figures(self) -> None:
-        """The estimator's figures into :attr:`_st` (made, or restored: read by its compiled
-        calls from there)."""
-        st, (lx, ly, _) = self._st, self.lever_arm
-        st[_DVL_HOLD], st[_GYRO_TIMEOUT], st[_MAX_FIX_AGE] = (
-            self.dvl_hold_s, self.gyro_timeout_s, self.max_fix_age_s)
-        st[_HISTORY], st[_SIGMA_V], st[_SIGMA_R] = (
-            self.history_s, self.dr_sigma_v_mps, self.dr_sigma_r)
-        st[_LX], st[_LY], st[_POWER] = lx, ly, VARIANCE_POWER
+    # the figures: kept in _st only (the compiled calls read them there, variance_at too)
+    dvl_hold_s = _Figure(_DVL_HOLD)
+    gyro_timeout_s = _Figure(_GYRO_TIMEOUT)
+    max_fix_age_s = _Figure(_MAX_FIX_AGE)
+    history_s = _Figure(_HISTORY)
+    dr_sigma_v_mps = _Figure(_SIGMA_V)
+    dr_sigma_r = _Figure(_SIGMA_R)   # rad/s
+
+    def _get_lever_arm(self) -> tuple[float, float, float]:
+        """Sonar position from CO in the body frame, m (x and y in :attr:`_st`)."""
+        st = self._st
+        return float(st[_LX]), float(st[_LY]), self._lz
+
+    def _set_lever_arm(self, la) -> None:
+        self._st[_LX], self._st[_LY], self._lz = float(la[0]), float(la[1]), float(la[2])
 
     # the latest samples: kept as they came (the state's), their floats in _st (the compiled
     # calls'); the intake below sets both itself (fewer calls a sample than these setters)
@@ -811,6 +834,7 @@ class WallEstimator:
     _fix_t = _Kept(_get_fix_t, _set_fix_t)
     _fix_var = _Kept(_get_fix_var, _set_fix_var)
     _ticks = _Kept(_get_ticks, _set_ticks)
+    lever_arm = _Kept(_get_lever_arm, _set_lever_arm)
 
     def _grow(self) -> None:
         """The ring twice as long, the history at its start."""
@@ -1007,12 +1031,14 @@ class WallEstimator:
         """Variance (x m^2, psi rad^2) of the estimate at time ``t``: the last fix's noise
         figure grown with the dead-reckoning time since its capture
         (:func:`dead_reckoning_variance`); (inf, inf) before the first fix."""
-        st = self._st   # (the fix's time and variance read from the array at once)
-        fix_t, var_x, var_psi = st[_FIX_T:_FIX_VPSI + 1].tolist()
+        # (the figures, the fix's time and variance read from the array at once: the copy
+        # propagate_state reads)
+        sigma_v, sigma_r, _, _, power, fix_t, var_x, var_psi = (
+            self._st[_SIGMA_V:_FIX_VPSI + 1].tolist())
         a = float(t) - fix_t
-        return dead_reckoning_variance((var_x, var_psi), self.dr_sigma_v_mps, self.dr_sigma_r,
+        return dead_reckoning_variance((var_x, var_psi), sigma_v, sigma_r,
                                        a if a > 0.0 else 0.0,   # max(0, a) (NaN: 0)
-                                       VARIANCE_POWER)
+                                       power)
 
     def fix_age(self, t: float) -> float:
         """Time since the capture of the last applied fix, s (inf if none)."""

@@ -44,3 +44,37 @@ def _ref_after(t: float):
     est = ref.propagate(t + DT)
     assert math.isfinite(est.x)
     return est
+
+
+@pytest.mark.parametrize("name, value", [("dr_sigma_v_mps", 0.05), ("dr_sigma_r", 0.004),
+                                         ("dvl_hold_s", 0.1), ("gyro_timeout_s", 0.1),
+                                         ("max_fix_age_s", 0.3), ("history_s", 0.2),
+                                         ("lever_arm", (0.3, -0.2, 0.1))])
+def test_a_figure_set_after_construction_changes_propagate_and_variance_at_alike(name, value):
+    """One copy of each figure: set on a made estimator, propagate, predicted_at and
+    variance_at give what an estimator made with it gives, bit for bit (the DVL and gyro
+    falling silent at 0.5 s, so the holds and the fix age count)."""
+    kw = {"dr_sigma_r_deg_s": math.degrees(value)} if name == "dr_sigma_r" else (
+        {} if name == "lever_arm" else {name: value})
+    made = WallEstimator(value, **kw) if name == "lever_arm" else WallEstimator(**kw)
+    later = WallEstimator()
+    setattr(later, name, value)
+    assert getattr(later, name) == getattr(made, name)
+    for est in (made, later):
+        feed(est, 0.0, 0.3, 0.1, 0.05)
+        est.propagate(0.0)
+        assert est.on_fix(fix(0.0, 2.5, 0.1))
+    t, out = 0.0, {id(made): [], id(later): []}
+    for i in range(60):
+        t += DT
+        for est in (made, later):
+            if t < 0.5:
+                feed(est, t, 0.3, 0.1, 0.05)
+            e = est.propagate(t)
+            out[id(est)].append((e.x, e.psi, e.ydot, e.var_x, e.var_psi, e.status,
+                                 est.variance_at(t + 0.3), est.predicted_at(t - 0.15),
+                                 len(est.state()["_ticks"])))
+    ref, got = out[id(made)], out[id(later)]
+    assert got == ref
+    default = WallEstimator()
+    assert getattr(default, name) != getattr(later, name)   # (the figure did change)

@@ -116,6 +116,7 @@ NOT_STATE: dict[str, dict[str, tuple[str, str]]] = {
     },
     "fusion": {
         "lever_arm": (CONFIG, "EngineConfig.lever_arm"),
+        "_lz": (CONFIG, "lever_arm's z (its x and y in _st)"),
         "_st": (DERIVED, "the estimator's array: the last tick's estimate (built by propagate "
                          "again), the latest samples' floats and the last fix (the state's "
                          "_dvl ... _fix_var, read from it) and the history's place in _ring"),
