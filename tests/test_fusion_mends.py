@@ -78,3 +78,56 @@ def test_a_figure_set_after_construction_changes_propagate_and_variance_at_alike
     assert got == ref
     default = WallEstimator()
     assert getattr(default, name) != getattr(later, name)   # (the figure did change)
+
+
+def _estimate_fields(e) -> tuple:
+    return (e.t, e.x, e.psi, e.z, e.ydot, e.u, e.v, e.w, e.r, e.fix_age_s, e.valid, e.status,
+            e.var_x, e.var_psi, e.dead_reckoning)
+
+
+def test_a_fix_stamped_ahead_of_the_control_clock_is_taken_as_captured_now():
+    """The sonar's clock 30 ms ahead of the core's: the fix's capture time is after the tick
+    the control clock then asks for; the estimate is that of the same fix captured at the
+    tick itself, every figure, and the ticks after it go on alike."""
+    ahead, ref = WallEstimator(), WallEstimator()
+    for est in (ahead, ref):
+        feed(est, 0.0, 0.3, 0.1, 0.05)
+        est.propagate(0.0)
+        _run(est, 0.0, 10)
+    t = 10 * DT
+    assert ahead.on_fix(fix(t + 0.03, 2.4, 0.02))   # captured "after" the next tick
+    assert ref.on_fix(fix(t + DT, 2.4, 0.02))
+    for i in range(1, 30):
+        ti = t + i * DT
+        got, want = [], []
+        for est, out in ((ahead, got), (ref, want)):
+            feed(est, ti, 0.3, 0.1, 0.05)
+            out.append(_estimate_fields(est.propagate(ti)))
+        assert got == want, i
+    assert ahead.fix_age(t + 30 * DT) == ref.fix_age(t + 30 * DT)
+
+
+def test_a_fix_into_a_full_history_ring_grows_it_and_restarts_as_into_a_large_one():
+    """256 ticks kept (history_s 10 s): the ring is full when a fix falls between two of
+    them; on_fix grows it and restarts there, giving the history and estimates of an
+    estimator whose ring had room (the same state restored into a fresh one)."""
+    full = WallEstimator(history_s=10.0)
+    feed(full, 0.0, 0.3, 0.1, 0.05)
+    full.propagate(0.0)
+    assert full.on_fix(fix(0.0, 2.5, 0.0))
+    t = _run(full, 0.0, 255)
+    assert full._ring.shape[0] == len(full.state()["_ticks"]) == 256   # full, from its start
+    roomy = WallEstimator(history_s=10.0)
+    roomy.restore(full.state())
+    assert roomy._ring.shape[0] > 256 and roomy.state()["_ticks"] == full.state()["_ticks"]
+    for est in (full, roomy):
+        assert est.on_fix(fix(100 * DT + 0.01, 2.45, 0.01))
+    assert full._ring.shape[0] > 256
+    assert list(full.state()["_ticks"]) == list(roomy.state()["_ticks"])
+    for i in range(1, 20):
+        ti = t + i * DT
+        out = []
+        for est in (full, roomy):
+            feed(est, ti, 0.3, 0.1, 0.05)
+            out.append(_estimate_fields(est.propagate(ti)))
+        assert out[0] == out[1], i

@@ -146,3 +146,21 @@ def test_a_look_the_law_leaves_is_run_by_the_tick_and_the_fault_seen_at_the_same
     assert changes(left) == changes(ladder)
     assert any(m == "TOO NEAR" for _, m, _ in changes(left))
     assert [r[8] for r in left] == [r[8] for r in ladder]   # the monitor's state vector
+
+
+def test_a_steady_tick_whose_monitor_ring_is_full_gives_the_bits_of_the_look_in_the_ladder(
+        monkeypatch):
+    """The surge monitor's ring made 8 rows (its window needs ~100): a steady tick's compiled
+    call finds it full, does nothing, and leaves the tick to the monitor's own update (it grows
+    the ring) and the law run again through ``_control``; every tick's thrust, errors,
+    monitor and journal equal to the bit the reference's, whose ladder runs the look."""
+    import core.actuator_monitor
+    from core.actuator_monitor import RING_FULL
+    monkeypatch.setattr(core.actuator_monitor, "WINDOW_ROWS", 8)
+    codes = _counted(monkeypatch)
+    steady = _fly(Engine, [], 6.0, {})
+    ladder = _fly(LookInLadder, [], 6.0, {})
+    assert RING_FULL in codes, sorted(set(codes))
+    assert len(steady) == len(ladder) > 250
+    for a, b in zip(steady, ladder):
+        assert a == b
