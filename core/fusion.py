@@ -612,6 +612,46 @@ class _Kept:
         self.set(obj, value)
 
 
+# A latest sample's floats into the estimator's array (its flag 1.0, then its fields: the one
+# place each kind's fields and indices are written; a memoryview of _st or _st itself): what
+# the _Latest descriptors and the intake (WallEstimator.on_dvl ...) store
+def _put_dvl(st, s: DvlSample) -> None:
+    st[_HAS_DVL], st[_DVL_T], st[_DU], st[_DV], st[_DW] = 1.0, s.t, s.u, s.v, s.w
+
+
+def _put_gyro(st, s: GyroSample) -> None:
+    st[_HAS_GYRO], st[_GYRO_T], st[_GR] = 1.0, s.t, s.r
+
+
+def _put_att(st, s: AttitudeSample) -> None:
+    st[_HAS_ATT], st[_APHI], st[_ATHETA] = 1.0, s.phi, s.theta
+
+
+def _put_depth(st, s: DepthSample) -> None:
+    st[_HAS_DEPTH], st[_DZ] = 1.0, s.z
+
+
+class _Latest:
+    """A latest sample of :class:`WallEstimator` (a data descriptor): kept as it came in its
+    ``slot`` (None: none yet), its floats in :attr:`WallEstimator._st` by ``put`` (its flag
+    at ``flag`` cleared for None)."""
+
+    __slots__ = ("slot", "flag", "put")
+
+    def __init__(self, slot: str, flag: int, put) -> None:
+        self.slot, self.flag, self.put = slot, flag, put
+
+    def __get__(self, obj, cls=None):
+        return self if obj is None else getattr(obj, self.slot)
+
+    def __set__(self, obj, s) -> None:
+        setattr(obj, self.slot, s)
+        if s is None:
+            obj._st[self.flag] = 0.0
+        else:
+            self.put(obj._stv, s)
+
+
 class _Figure:
     """A figure of :class:`WallEstimator` kept only in its array :attr:`WallEstimator._st`
     at ``index`` (a data descriptor): the compiled calls and the Python side read the one
@@ -744,16 +784,7 @@ class WallEstimator:
         self._st[_LX], self._st[_LY], self._lz = float(la[0]), float(la[1]), float(la[2])
 
     # the latest samples: kept as they came (the state's), their floats in _st (the compiled
-    # calls'); the intake below sets both itself (fewer calls a sample than these setters)
-    def _get_dvl(self) -> DvlSample | None:
-        return self._dvl_s
-
-    def _set_dvl(self, s: DvlSample | None) -> None:
-        self._dvl_s, st = s, self._st
-        if s is None:
-            st[_HAS_DVL] = 0.0
-        else:
-            st[_HAS_DVL], st[_DVL_T], st[_DU], st[_DV], st[_DW] = 1.0, s.t, s.u, s.v, s.w
+    # calls'), both by :class:`_Latest` and the intake below through the same _put_* stores
 
     def _get_dvl_lost_t(self) -> float | None:
         st = self._st
@@ -762,36 +793,6 @@ class WallEstimator:
     def _set_dvl_lost_t(self, t: float | None) -> None:
         st = self._st
         st[_DVL_LOST], st[_DVL_LOST_T] = (0.0, 0.0) if t is None else (1.0, t)
-
-    def _get_gyro(self) -> GyroSample | None:
-        return self._gyro_s
-
-    def _set_gyro(self, s: GyroSample | None) -> None:
-        self._gyro_s, st = s, self._st
-        if s is None:
-            st[_HAS_GYRO] = 0.0
-        else:
-            st[_HAS_GYRO], st[_GYRO_T], st[_GR] = 1.0, s.t, s.r
-
-    def _get_att(self) -> AttitudeSample | None:
-        return self._att_s
-
-    def _set_att(self, s: AttitudeSample | None) -> None:
-        self._att_s, st = s, self._st
-        if s is None:
-            st[_HAS_ATT] = 0.0
-        else:
-            st[_HAS_ATT], st[_APHI], st[_ATHETA] = 1.0, s.phi, s.theta
-
-    def _get_depth(self) -> DepthSample | None:
-        return self._depth_s
-
-    def _set_depth(self, s: DepthSample | None) -> None:
-        self._depth_s, st = s, self._st
-        if s is None:
-            st[_HAS_DEPTH] = 0.0
-        else:
-            st[_HAS_DEPTH], st[_DZ] = 1.0, s.z
 
     def _get_fix_t(self) -> float:
         """The last applied fix's capture time, s (-inf: none)."""
@@ -826,11 +827,11 @@ class WallEstimator:
         self._st[_HEAD], self._st[_N] = 0.0, len(rows)
 
     # (data descriptors, as the surge monitor's slots: attributes of the state)
-    _dvl = _Kept(_get_dvl, _set_dvl)
+    _dvl = _Latest("_dvl_s", _HAS_DVL, _put_dvl)
     _dvl_lost_t = _Kept(_get_dvl_lost_t, _set_dvl_lost_t)
-    _gyro = _Kept(_get_gyro, _set_gyro)
-    _att = _Kept(_get_att, _set_att)
-    _depth = _Kept(_get_depth, _set_depth)
+    _gyro = _Latest("_gyro_s", _HAS_GYRO, _put_gyro)
+    _att = _Latest("_att_s", _HAS_ATT, _put_att)
+    _depth = _Latest("_depth_s", _HAS_DEPTH, _put_depth)
     _fix_t = _Kept(_get_fix_t, _set_fix_t)
     _fix_var = _Kept(_get_fix_var, _set_fix_var)
     _ticks = _Kept(_get_ticks, _set_ticks)
@@ -844,8 +845,8 @@ class WallEstimator:
     def on_dvl(self, s: DvlSample) -> None:
         """Latest-value intake of a DVL sample (an invalid one starts the hold timer)."""
         if s.valid and math.isfinite(s.u) and math.isfinite(s.v) and math.isfinite(s.w):
-            self._dvl_s, st = s, self._stv   # (the _dvl setter's, and the hold timer's)
-            st[_HAS_DVL], st[_DVL_T], st[_DU], st[_DV], st[_DW] = 1.0, s.t, s.u, s.v, s.w
+            self._dvl_s, st = s, self._stv   # (the _dvl descriptor's, and the hold timer's)
+            _put_dvl(st, s)
             st[_DVL_LOST] = 0.0
         elif self._st[_DVL_LOST] == 0.0:
             self._dvl_lost_t = float(s.t)
@@ -853,22 +854,14 @@ class WallEstimator:
     def on_gyro(self, s: GyroSample) -> None:
         """Latest-value intake of the yaw rate (invalid samples are ignored)."""
         if s.valid and math.isfinite(s.r):
-            if self._gyro_s is None:   # (the _gyro setter's; its flag set once)
-                self._gyro = s
-                return
-            self._gyro_s, st = s, self._stv
-            st[_GYRO_T] = s.t
-            st[_GR] = s.r
+            self._gyro_s = s   # (the _gyro descriptor's)
+            _put_gyro(self._stv, s)
 
     def on_attitude(self, s: AttitudeSample) -> None:
         """Latest-value intake of roll and pitch (the absolute yaw is not used)."""
         if math.isfinite(s.phi) and math.isfinite(s.theta):
-            if self._att_s is None:   # (the _att setter's; its flag set once)
-                self._att = s
-                return
-            self._att_s, st = s, self._stv
-            st[_APHI] = s.phi
-            st[_ATHETA] = s.theta
+            self._att_s = s   # (the _att descriptor's)
+            _put_att(self._stv, s)
 
     def on_depth(self, s: DepthSample) -> bool:
         """Intake of the depth of CO, gated against the last accepted sample.
@@ -891,8 +884,8 @@ class WallEstimator:
         dt = s.t - last.t
         allowed = self.depth_gate_m + self.depth_rate_max_mps * (dt if dt > 0.0 else 0.0)
         if abs(jump) <= allowed:
-            self._depth_s = s
-            self._stv[_DZ] = s.z   # (the _depth setter's, its flag set with the first)
+            self._depth_s = s   # (the _depth descriptor's)
+            _put_depth(self._stv, s)
             self._depth_refused_since = None
             return True
         if self._depth_refused_since is None:

@@ -131,3 +131,22 @@ def test_a_fix_into_a_full_history_ring_grows_it_and_restarts_as_into_a_large_on
             feed(est, ti, 0.3, 0.1, 0.05)
             out.append(_estimate_fields(est.propagate(ti)))
         assert out[0] == out[1], i
+
+
+def test_samples_taken_in_or_restored_hold_the_same_floats_and_estimate():
+    """Each kind's floats written in one place: an estimator given the samples through its
+    intake and one given them back through its state (the descriptors) hold the same floats
+    and propagate to the same estimate, bit for bit; a sample set to None clears its flag."""
+    from core.messages import GyroSample
+    taken = WallEstimator()
+    feed(taken, 0.0, 0.3, 0.1, 0.05, w=0.02, phi=0.01, theta=-0.02, z=1.4)
+    taken.propagate(0.0)
+    assert taken.on_fix(fix(0.0, 2.5, 0.0))
+    taken.on_gyro(GyroSample(0.01, 0.07))
+    restored = WallEstimator()
+    restored.restore(taken.state())
+    assert restored._st[17:32].tobytes() == taken._st[17:32].tobytes()
+    assert _estimate_fields(restored.propagate(0.02)) == _estimate_fields(taken.propagate(0.02))
+    restored._gyro = None
+    e = restored.propagate(0.04)
+    assert restored._gyro is None and e.r == 0.0 and e.status == "no gyro yet"
