@@ -615,6 +615,9 @@ class _Kept:
 # A latest sample's floats into the estimator's array (its flag 1.0, then its fields: the one
 # place each kind's fields and indices are written; a memoryview of _st or _st itself): what
 # the _Latest descriptors and the intake (WallEstimator.on_dvl ...) store
+_isfinite = math.isfinite   # (the intake's: one global look-up a check, not two)
+
+
 def _put_dvl(st, s: DvlSample) -> None:
     st[_HAS_DVL], st[_DVL_T], st[_DU], st[_DV], st[_DW] = 1.0, s.t, s.u, s.v, s.w
 
@@ -844,7 +847,7 @@ class WallEstimator:
     # ---------------------------------------------------------------------- intake
     def on_dvl(self, s: DvlSample) -> None:
         """Latest-value intake of a DVL sample (an invalid one starts the hold timer)."""
-        if s.valid and math.isfinite(s.u) and math.isfinite(s.v) and math.isfinite(s.w):
+        if s.valid and _isfinite(s.u) and _isfinite(s.v) and _isfinite(s.w):
             self._dvl_s, st = s, self._stv   # (the _dvl descriptor's, and the hold timer's)
             _put_dvl(st, s)
             st[_DVL_LOST] = 0.0
@@ -853,13 +856,13 @@ class WallEstimator:
 
     def on_gyro(self, s: GyroSample) -> None:
         """Latest-value intake of the yaw rate (invalid samples are ignored)."""
-        if s.valid and math.isfinite(s.r):
+        if s.valid and _isfinite(s.r):
             self._gyro_s = s   # (the _gyro descriptor's)
             _put_gyro(self._stv, s)
 
     def on_attitude(self, s: AttitudeSample) -> None:
         """Latest-value intake of roll and pitch (the absolute yaw is not used)."""
-        if math.isfinite(s.phi) and math.isfinite(s.theta):
+        if _isfinite(s.phi) and _isfinite(s.theta):
             self._att_s = s   # (the _att descriptor's)
             _put_att(self._stv, s)
 
