@@ -313,9 +313,10 @@ _N_STATE = 46
 _RT, _RV1X, _RV1Y, _RV1Z, _RR, _RPHI, _RTHETA, _RXX, _RPSI, _RXDOT = range(10)
 _RING_COLUMNS = 10
 _RING_ROWS = 256
-#: propagate_state's codes for what it leaves to Python: the ring full, a time before the last
-#: tick's
-_FULL, _BACKWARDS = 1, 2
+#: the compiled calls' codes for what they leave to Python (:func:`propagate_state`,
+#: :func:`restart_at_fix`; 0, done): the ring full (nothing changed: to be grown), a time
+#: before the last tick's (propagate), a fix older than the history (restart)
+_FULL, _BACKWARDS, _BEFORE_HISTORY = 1, 2, 3
 
 
 @njit(cache=True)
@@ -486,8 +487,8 @@ def restart_at_fix(tc: float, x: float, psi: float, st: np.ndarray, ring: np.nda
     Returns
     -------
     int
-        0, restarted; 1, ``tc`` older than the history (nothing changed); 2, the ring full
-        (nothing changed: to be grown).
+        0, restarted; ``_BEFORE_HISTORY``, ``tc`` older than the history (nothing changed);
+        ``_FULL``, the ring full (nothing changed: to be grown).
     """
     h, n = int(st[_HEAD]), int(st[_N])
     if n == 0 or tc >= ring[h + n - 1, _RT]:
@@ -499,15 +500,15 @@ def restart_at_fix(tc: float, x: float, psi: float, st: np.ndarray, ring: np.nda
             st[_N] -= 1.0
         else:
             if not _room(st, ring):
-                return 2
+                return _FULL
             v1x, v1y, v1z, r, phi, theta, _, _, _, _, _ = dead_reckoning_inputs(tc, st)
         _append(st, ring, tc, v1x, v1y, v1z, r, phi, theta, x, psi,
                 distance_rate(psi, phi, theta, (v1x, v1y, v1z)))
         return 0
     if tc < ring[h, _RT]:
-        return 1
+        return _BEFORE_HISTORY
     if not _room(st, ring):   # (one row more than before when tc falls between two ticks)
-        return 2
+        return _FULL
     h = int(st[_HEAD])
     k = h
     while ring[k, _RT] < tc:   # first tick at/after tc (times ascend; the last is after it)
@@ -611,6 +612,66 @@ class _Kept:
         self.set(obj, value)
 
 
+# A latest sample's floats into the estimator's array (its flag 1.0, then its fields: the one
+# place each kind's fields and indices are written; a memoryview of _st or _st itself): what
+# the _Latest descriptors and the intake (WallEstimator.on_dvl ...) store
+_isfinite = math.isfinite   # (the intake's: one global look-up a check, not two)
+
+
+def _put_dvl(st, s: DvlSample) -> None:
+    st[_HAS_DVL], st[_DVL_T], st[_DU], st[_DV], st[_DW] = 1.0, s.t, s.u, s.v, s.w
+
+
+def _put_gyro(st, s: GyroSample) -> None:
+    st[_HAS_GYRO], st[_GYRO_T], st[_GR] = 1.0, s.t, s.r
+
+
+def _put_att(st, s: AttitudeSample) -> None:
+    st[_HAS_ATT], st[_APHI], st[_ATHETA] = 1.0, s.phi, s.theta
+
+
+def _put_depth(st, s: DepthSample) -> None:
+    st[_HAS_DEPTH], st[_DZ] = 1.0, s.z
+
+
+class _Latest:
+    """A latest sample of :class:`WallEstimator` (a data descriptor): kept as it came in its
+    ``slot`` (None: none yet), its floats in :attr:`WallEstimator._st` by ``put`` (its flag
+    at ``flag`` cleared for None)."""
+
+    __slots__ = ("slot", "flag", "put")
+
+    def __init__(self, slot: str, flag: int, put) -> None:
+        self.slot, self.flag, self.put = slot, flag, put
+
+    def __get__(self, obj, cls=None):
+        return self if obj is None else getattr(obj, self.slot)
+
+    def __set__(self, obj, s) -> None:
+        setattr(obj, self.slot, s)
+        if s is None:
+            obj._st[self.flag] = 0.0
+        else:
+            self.put(obj._stv, s)
+
+
+class _Figure:
+    """A figure of :class:`WallEstimator` kept only in its array :attr:`WallEstimator._st`
+    at ``index`` (a data descriptor): the compiled calls and the Python side read the one
+    copy, so a figure set after construction changes both alike."""
+
+    __slots__ = ("index",)
+
+    def __init__(self, index: int) -> None:
+        self.index = index
+
+    def __get__(self, obj, cls=None):
+        return self if obj is None else float(obj._st[self.index])
+
+    def __set__(self, obj, value) -> None:
+        obj._st[self.index] = float(value)
+
+
 class WallEstimator:
     """Fuses sonar fixes with DVL, gyro, attitude and depth (paper II-B-2).
 
@@ -654,6 +715,12 @@ class WallEstimator:
                         ("max_fix_age_s", max_fix_age_s), ("history_s", history_s)):
             if not (isinstance(v, (int, float)) and v > 0 and math.isfinite(v)):
                 raise ValueError(f"{name}: {v!r} must be a positive number of seconds")
+        #: the estimator's state, one array (the layout above :func:`dead_reckoning_inputs`):
+        #: the last tick's estimate, the latest samples' floats, these figures (their one
+        #: copy: :class:`_Figure`), the last fix, the history's place in :attr:`_ring`;
+        #: updated in place by the compiled propagate
+        self._st = np.zeros(_N_STATE)
+        self._st[_POWER] = VARIANCE_POWER
         self.dr_sigma_v_mps = positive("dr_sigma_v_mps", dr_sigma_v_mps)
         self.dr_sigma_r = math.radians(positive("dr_sigma_r_deg_s", dr_sigma_r_deg_s))
         self.depth_gate_m = positive("depth_gate_m", depth_gate_m)
@@ -663,10 +730,6 @@ class WallEstimator:
         self.depth_refused = 0
         self.depth_jumps = 0  # depth steps taken after depth_reacquire_s of refusals
         self.last_depth_refusal = ""
-        #: the estimator's state, one array (the layout above :func:`dead_reckoning_inputs`):
-        #: the last tick's estimate, the latest samples' floats, these figures, the last fix,
-        #: the history's place in :attr:`_ring`; updated in place by the compiled propagate
-        self._st = np.zeros(_N_STATE)
         #: the same array as a memoryview, for the intake's stores (~50 ns a float against
         #: numpy's ~110)
         self._stv = memoryview(self._st)
@@ -685,7 +748,6 @@ class WallEstimator:
         self._att = None         # (AttitudeSample)
         self._depth = None       # (DepthSample)
         self._fix_t = -math.inf
-        self._figures()
         self.fixes_applied = 0
         self.fixes_refused = 0
         self.last_refusal = ""
@@ -706,30 +768,26 @@ class WallEstimator:
     def restore(self, state: dict) -> None:
         """Take back what :meth:`state` gave."""
         for k, v in state.items():
-            setattr(self, k, v)
-        self._figures()
+            setattr(self, k, v)   # (the figures into _st by their descriptors)
 
-    def _figures(self) -> None:
-        """The estimator's figures into :attr:`_st` (made, or restored: read by its compiled
-        calls from there)."""
-        st, (lx, ly, _) = self._st, self.lever_arm
-        st[_DVL_HOLD], st[_GYRO_TIMEOUT], st[_MAX_FIX_AGE] = (
-            self.dvl_hold_s, self.gyro_timeout_s, self.max_fix_age_s)
-        st[_HISTORY], st[_SIGMA_V], st[_SIGMA_R] = (
-            self.history_s, self.dr_sigma_v_mps, self.dr_sigma_r)
-        st[_LX], st[_LY], st[_POWER] = lx, ly, VARIANCE_POWER
+    # the figures: kept in _st only (the compiled calls read them there, variance_at too)
+    dvl_hold_s = _Figure(_DVL_HOLD)
+    gyro_timeout_s = _Figure(_GYRO_TIMEOUT)
+    max_fix_age_s = _Figure(_MAX_FIX_AGE)
+    history_s = _Figure(_HISTORY)
+    dr_sigma_v_mps = _Figure(_SIGMA_V)
+    dr_sigma_r = _Figure(_SIGMA_R)   # rad/s
+
+    def _get_lever_arm(self) -> tuple[float, float, float]:
+        """Sonar position from CO in the body frame, m (x and y in :attr:`_st`)."""
+        st = self._st
+        return float(st[_LX]), float(st[_LY]), self._lz
+
+    def _set_lever_arm(self, la) -> None:
+        self._st[_LX], self._st[_LY], self._lz = float(la[0]), float(la[1]), float(la[2])
 
     # the latest samples: kept as they came (the state's), their floats in _st (the compiled
-    # calls'); the intake below sets both itself (fewer calls a sample than these setters)
-    def _get_dvl(self) -> DvlSample | None:
-        return self._dvl_s
-
-    def _set_dvl(self, s: DvlSample | None) -> None:
-        self._dvl_s, st = s, self._st
-        if s is None:
-            st[_HAS_DVL] = 0.0
-        else:
-            st[_HAS_DVL], st[_DVL_T], st[_DU], st[_DV], st[_DW] = 1.0, s.t, s.u, s.v, s.w
+    # calls'), both by :class:`_Latest` and the intake below through the same _put_* stores
 
     def _get_dvl_lost_t(self) -> float | None:
         st = self._st
@@ -738,36 +796,6 @@ class WallEstimator:
     def _set_dvl_lost_t(self, t: float | None) -> None:
         st = self._st
         st[_DVL_LOST], st[_DVL_LOST_T] = (0.0, 0.0) if t is None else (1.0, t)
-
-    def _get_gyro(self) -> GyroSample | None:
-        return self._gyro_s
-
-    def _set_gyro(self, s: GyroSample | None) -> None:
-        self._gyro_s, st = s, self._st
-        if s is None:
-            st[_HAS_GYRO] = 0.0
-        else:
-            st[_HAS_GYRO], st[_GYRO_T], st[_GR] = 1.0, s.t, s.r
-
-    def _get_att(self) -> AttitudeSample | None:
-        return self._att_s
-
-    def _set_att(self, s: AttitudeSample | None) -> None:
-        self._att_s, st = s, self._st
-        if s is None:
-            st[_HAS_ATT] = 0.0
-        else:
-            st[_HAS_ATT], st[_APHI], st[_ATHETA] = 1.0, s.phi, s.theta
-
-    def _get_depth(self) -> DepthSample | None:
-        return self._depth_s
-
-    def _set_depth(self, s: DepthSample | None) -> None:
-        self._depth_s, st = s, self._st
-        if s is None:
-            st[_HAS_DEPTH] = 0.0
-        else:
-            st[_HAS_DEPTH], st[_DZ] = 1.0, s.z
 
     def _get_fix_t(self) -> float:
         """The last applied fix's capture time, s (-inf: none)."""
@@ -802,14 +830,15 @@ class WallEstimator:
         self._st[_HEAD], self._st[_N] = 0.0, len(rows)
 
     # (data descriptors, as the surge monitor's slots: attributes of the state)
-    _dvl = _Kept(_get_dvl, _set_dvl)
+    _dvl = _Latest("_dvl_s", _HAS_DVL, _put_dvl)
     _dvl_lost_t = _Kept(_get_dvl_lost_t, _set_dvl_lost_t)
-    _gyro = _Kept(_get_gyro, _set_gyro)
-    _att = _Kept(_get_att, _set_att)
-    _depth = _Kept(_get_depth, _set_depth)
+    _gyro = _Latest("_gyro_s", _HAS_GYRO, _put_gyro)
+    _att = _Latest("_att_s", _HAS_ATT, _put_att)
+    _depth = _Latest("_depth_s", _HAS_DEPTH, _put_depth)
     _fix_t = _Kept(_get_fix_t, _set_fix_t)
     _fix_var = _Kept(_get_fix_var, _set_fix_var)
     _ticks = _Kept(_get_ticks, _set_ticks)
+    lever_arm = _Kept(_get_lever_arm, _set_lever_arm)
 
     def _grow(self) -> None:
         """The ring twice as long, the history at its start."""
@@ -818,32 +847,24 @@ class WallEstimator:
     # ---------------------------------------------------------------------- intake
     def on_dvl(self, s: DvlSample) -> None:
         """Latest-value intake of a DVL sample (an invalid one starts the hold timer)."""
-        if s.valid and math.isfinite(s.u) and math.isfinite(s.v) and math.isfinite(s.w):
-            self._dvl_s, st = s, self._stv   # (the _dvl setter's, and the hold timer's)
-            st[_HAS_DVL], st[_DVL_T], st[_DU], st[_DV], st[_DW] = 1.0, s.t, s.u, s.v, s.w
+        if s.valid and _isfinite(s.u) and _isfinite(s.v) and _isfinite(s.w):
+            self._dvl_s, st = s, self._stv   # (the _dvl descriptor's, and the hold timer's)
+            _put_dvl(st, s)
             st[_DVL_LOST] = 0.0
         elif self._st[_DVL_LOST] == 0.0:
             self._dvl_lost_t = float(s.t)
 
     def on_gyro(self, s: GyroSample) -> None:
         """Latest-value intake of the yaw rate (invalid samples are ignored)."""
-        if s.valid and math.isfinite(s.r):
-            if self._gyro_s is None:   # (the _gyro setter's; its flag set once)
-                self._gyro = s
-                return
-            self._gyro_s, st = s, self._stv
-            st[_GYRO_T] = s.t
-            st[_GR] = s.r
+        if s.valid and _isfinite(s.r):
+            self._gyro_s = s   # (the _gyro descriptor's)
+            _put_gyro(self._stv, s)
 
     def on_attitude(self, s: AttitudeSample) -> None:
         """Latest-value intake of roll and pitch (the absolute yaw is not used)."""
-        if math.isfinite(s.phi) and math.isfinite(s.theta):
-            if self._att_s is None:   # (the _att setter's; its flag set once)
-                self._att = s
-                return
-            self._att_s, st = s, self._stv
-            st[_APHI] = s.phi
-            st[_ATHETA] = s.theta
+        if _isfinite(s.phi) and _isfinite(s.theta):
+            self._att_s = s   # (the _att descriptor's)
+            _put_att(self._stv, s)
 
     def on_depth(self, s: DepthSample) -> bool:
         """Intake of the depth of CO, gated against the last accepted sample.
@@ -866,8 +887,8 @@ class WallEstimator:
         dt = s.t - last.t
         allowed = self.depth_gate_m + self.depth_rate_max_mps * (dt if dt > 0.0 else 0.0)
         if abs(jump) <= allowed:
-            self._depth_s = s
-            self._stv[_DZ] = s.z   # (the _depth setter's, its flag set with the first)
+            self._depth_s = s   # (the _depth descriptor's)
+            _put_depth(self._stv, s)
             self._depth_refused_since = None
             return True
         if self._depth_refused_since is None:
@@ -908,10 +929,12 @@ class WallEstimator:
             else:
                 self._restamp_fix(t)
             code = propagate_state(t, self._st, self._ring)
-        return self.estimate()
+        return self._estimate()
 
-    def estimate(self) -> Estimate:
-        """The last tick's estimate (:meth:`propagate`'s), made from :attr:`_st`."""
+    def _estimate(self) -> Estimate:
+        """The last tick's estimate, made from :attr:`_st`: valid only right after
+        :meth:`propagate` wrote it there (a :meth:`restore` or a fix leaves the last tick's
+        figures in place until the next propagate), hence its caller only."""
         (t, x, psi, z, ydot, u, v, w, r, phi, theta, age, var_x, var_psi, code, num,
          dr) = self._est_v.tolist()
         est = _new(Estimate)   # Estimate(t, x, psi, ...): its __dict__ at once (_new above)
@@ -973,16 +996,17 @@ class WallEstimator:
         if tc <= self._fix_t:
             return self._refuse(f"fix captured at {tc:.3f} s is not newer than the last "
                                 f"applied one ({self._fix_t:.3f} s)")
-        code = restart_at_fix(tc, x, psi, self._st, self._ring)
-        if code == 2:   # (the ring full, nothing changed)
+        var = (float(variance[0]), float(variance[1]))   # (before the restart: a bad one
+        code = restart_at_fix(tc, x, psi, self._st, self._ring)   # raises, nothing changed)
+        if code == _FULL:   # (nothing changed)
             self._grow()
             code = restart_at_fix(tc, x, psi, self._st, self._ring)
-        if code == 1:
+        if code == _BEFORE_HISTORY:
             st, ring = self._st, self._ring
             return self._refuse(f"fix captured at {tc:.3f} s is older than the kept "
                                 f"history (from {float(ring[int(st[_HEAD]), _RT]):.3f} s)")
         self._fix_t = tc
-        self._fix_var = (float(variance[0]), float(variance[1]))
+        self._fix_var = var
         self.fixes_applied += 1
         return True
 
@@ -1003,12 +1027,14 @@ class WallEstimator:
         """Variance (x m^2, psi rad^2) of the estimate at time ``t``: the last fix's noise
         figure grown with the dead-reckoning time since its capture
         (:func:`dead_reckoning_variance`); (inf, inf) before the first fix."""
-        st = self._st   # (the fix's time and variance read from the array at once)
-        fix_t, var_x, var_psi = st[_FIX_T:_FIX_VPSI + 1].tolist()
+        # (the figures, the fix's time and variance read from the array at once: the copy
+        # propagate_state reads)
+        sigma_v, sigma_r, _, _, power, fix_t, var_x, var_psi = (
+            self._st[_SIGMA_V:_FIX_VPSI + 1].tolist())
         a = float(t) - fix_t
-        return dead_reckoning_variance((var_x, var_psi), self.dr_sigma_v_mps, self.dr_sigma_r,
+        return dead_reckoning_variance((var_x, var_psi), sigma_v, sigma_r,
                                        a if a > 0.0 else 0.0,   # max(0, a) (NaN: 0)
-                                       VARIANCE_POWER)
+                                       power)
 
     def fix_age(self, t: float) -> float:
         """Time since the capture of the last applied fix, s (inf if none)."""
