@@ -38,19 +38,24 @@ def run_until(eng, link, pred, t_max: float) -> float:
     raise AssertionError(f"condition not reached by {t_max} s (mode {eng.mode}: {eng.mode_reason})")
 
 
-class DvlDropout:
+class LinkProxy:
+    """The real SimLink under a wrapper that changes what its ``poll`` hands over; everything
+    else is the link's own."""
+
+    def __init__(self, link):
+        self.link = link
+
+    def __getattr__(self, name):   # (armed, now, advance, send_tau...: the link's own)
+        return getattr(self.link, name)
+
+
+class DvlDropout(LinkProxy):
     """The real SimLink with the DVL going silent between t_off and t_on (a cable pulled)."""
 
     def __init__(self, link, t_off: float, t_on: float = math.inf):
-        self.link, self.t_off, self.t_on = link, t_off, t_on
+        super().__init__(link)
+        self.t_off, self.t_on = t_off, t_on
         self.last_dvl_t = -math.inf
-
-    def __getattr__(self, name):
-        return getattr(self.link, name)
-
-    @property
-    def armed(self):
-        return self.link.armed
 
     def poll(self):
         out = [s for s in self.link.poll()
@@ -323,14 +328,8 @@ def test_setpoint_step_gives_no_derivative_kick():
     assert abs(eng.estimate.x - 2.7) < 0.02
 
 
-class CorruptFrames:
+class CorruptFrames(LinkProxy):
     """The real SimLink, with every sonar frame's bearings reversed (a corrupt bearing table)."""
-
-    def __init__(self, link):
-        self.link = link
-
-    def __getattr__(self, name):
-        return getattr(self.link, name)
 
     def poll(self):
         from dataclasses import replace
@@ -388,19 +387,13 @@ def test_loop_period_is_measured_on_the_wall_clock_so_a_300ms_stall_shows():
     assert loop["link_period_ms_max"] == pytest.approx(20.0) and loop["rate_hz"] == pytest.approx(50.0)
 
 
-class PairedFrames:
+class PairedFrames(LinkProxy):
     """The real SimLink with its sonar frames held back and handed over two in one poll (a
     link that delivered late, then both at once)."""
 
     def __init__(self, link):
-        self.link, self.held, self.paired_at = link, [], []
-
-    def __getattr__(self, name):
-        return getattr(self.link, name)
-
-    @property
-    def armed(self):
-        return self.link.armed
+        super().__init__(link)
+        self.held, self.paired_at = [], []
 
     def poll(self):
         from core.messages import SonarFrame
