@@ -196,6 +196,7 @@ STANDOFF_SIGMAS = 2.0
 LOST_HOLD_MARGIN_M = 0.5
 
 
+@njit("float64(float64, float64)", cache=True)
 def nearest_wall(x: float, var_x: float) -> float:
     """The nearest the wall may be, ``x - STANDOFF_SIGMAS sqrt(var_x)``, m: what the standoff
     rules (TOO NEAR, ``min_standoff_m``) judge, so that a dead-reckoned estimate, whose
@@ -208,10 +209,19 @@ def nearest_wall(x: float, var_x: float) -> float:
         Estimated sonar-to-wall distance, m.
     var_x : float
         Its variance, m^2 (:attr:`core.fusion.Estimate.var_x`).
+
+    Notes
+    -----
+    Compiled for the engine's quiet tick (core.engine.stretch); the engine's Python calls its
+    ``py_func`` (:data:`nearest_wall_py`: a compiled call from Python costs more than it).
     """
     if not (math.isfinite(x) and math.isfinite(var_x)):
         return math.nan
     return float(x) - STANDOFF_SIGMAS * math.sqrt(max(0.0, float(var_x)))
+
+
+#: :func:`nearest_wall` as Python (the engine's ladder and lost-wall rules)
+nearest_wall_py = nearest_wall.py_func
 
 
 def hold_off_distance(x_d: float, standoff_m: float, var_x: float) -> float:
@@ -1169,6 +1179,16 @@ class WallFollower:
                                   0.0, terms, g.dynamic, self.lever_arm[0])
         saturate(tau_raw + integral_force_at_co(np.zeros(3), 0.0, 0.0, 0.0), self._model.tau_max)
 
+    def _law_k(self) -> tuple:
+        """(gains, their parts, model, approach bound, :func:`law_constants`) in force: made
+        again when the gains, the model or the bound changed (the law's constants array is
+        ``[4]``, what :func:`control_tick` takes; the engine's quiet tick takes it too)."""
+        k, g, m, v_max = self._k, self._gains, self._model, self.approach_speed_mps
+        if k[0] is not g or k[2] is not m or k[3] != v_max:   # a change replaces them
+            k = self._k = (g, (g.kinematic, g.dynamic, g.integral), m, v_max,
+                           law_constants(m, g, self.lever_arm[0], float(v_max)))
+        return k
+
     def tick(self, x: float, psi: float, z: float, phi: float, theta: float, u: float,
              v: float, w: float, r: float, dt: float = 0.0, x_d: float | None = None,
              z_d: float | None = None, ydot_d: float | None = None,
@@ -1190,10 +1210,7 @@ class WallFollower:
         code (an int) is returned and nothing else is done. Other parameters as
         :meth:`step`."""
         sp = self._setpoint
-        k, g, m, v_max = self._k, self._gains, self._model, self.approach_speed_mps
-        if k[0] is not g or k[2] is not m or k[3] != v_max:   # a change replaces them
-            k = self._k = (g, (g.kinematic, g.dynamic, g.integral), m, v_max,
-                           law_constants(m, g, self.lever_arm[0], float(v_max)))
+        k = self._law_k()
         tau = _empty(4)
         # the errors, eq. 7, its rate, eq. 8 with the integral force, saturation, then the
         # integrators (compiled: control_tick; the saturation flags one of SATURATION_FLAGS)

@@ -307,7 +307,9 @@ _N_EST = 17
 (_DVL_HOLD, _GYRO_TIMEOUT, _MAX_FIX_AGE, _HISTORY, _SIGMA_V, _SIGMA_R, _LX, _LY,
  _POWER) = range(32, 41)
 _FIX_T, _FIX_VX, _FIX_VPSI, _HEAD, _N = range(41, 46)
-_N_STATE = 46
+#: the latest accepted depth sample's time (its depth is ``_DZ``: the depth gate's reference)
+_DEPTH_T = 46
+_N_STATE = 47
 #: the history's ring, a row a tick: its time, inputs (v1, r, phi, theta) and state (x, psi
 #: unwrapped, xdot), oldest at ``_HEAD``, ``_N`` rows
 _RT, _RV1X, _RV1Y, _RV1Z, _RR, _RPHI, _RTHETA, _RXX, _RPSI, _RXDOT = range(10)
@@ -631,7 +633,77 @@ def _put_att(st, s: AttitudeSample) -> None:
 
 
 def _put_depth(st, s: DepthSample) -> None:
-    st[_HAS_DEPTH], st[_DZ] = 1.0, s.z
+    st[_HAS_DEPTH], st[_DZ], st[_DEPTH_T] = 1.0, s.z, s.t
+
+
+# The intake's rules (each ONE compiled function on the estimator's array: the Python intake,
+# WallEstimator.on_dvl ..., calls its Python, ``py_func``, a compiled call from Python costing
+# more than its few stores; the engine's compiled quiet tick, core.engine.stretch, calls it
+# compiled on the sensors' rows). Each takes a sample's floats, writes the latest sample into
+# ``st`` as the _put_* stores do and says whether it was taken.
+
+@njit(cache=True)
+def intake_dvl(st, t: float, u: float, v: float, w: float, valid: bool) -> bool:
+    """A DVL sample (time s, body velocity m/s, bottom lock): taken when valid with a finite
+    velocity (the bottom lock's loss cleared); else the first invalid one after a valid one
+    starts the hold timer (``_DVL_LOST_T``). Returns whether it was taken."""
+    if valid and math.isfinite(u) and math.isfinite(v) and math.isfinite(w):
+        st[_HAS_DVL], st[_DVL_T], st[_DU], st[_DV], st[_DW] = 1.0, t, u, v, w
+        st[_DVL_LOST] = 0.0
+        return True
+    if st[_DVL_LOST] == 0.0:
+        st[_DVL_LOST], st[_DVL_LOST_T] = 1.0, t
+    return False
+
+
+@njit(cache=True)
+def intake_gyro(st, t: float, r: float, valid: bool) -> bool:
+    """A yaw-rate sample (s, rad/s): taken when valid and finite. Returns whether it was."""
+    if valid and math.isfinite(r):
+        st[_HAS_GYRO], st[_GYRO_T], st[_GR] = 1.0, t, r
+        return True
+    return False
+
+
+@njit(cache=True)
+def intake_attitude(st, t: float, phi: float, theta: float) -> bool:
+    """Roll and pitch (rad; the absolute yaw is not used): taken when both are finite.
+    Returns whether they were."""
+    if math.isfinite(phi) and math.isfinite(theta):
+        st[_HAS_ATT], st[_APHI], st[_ATHETA] = 1.0, phi, theta
+        return True
+    return False
+
+
+#: :func:`depth_gate`'s verdicts: within the gate (taken: a run of refusals ends), the first
+#: sample (taken), not a number (refused), outside the gate (not taken: the reacquire rule's,
+#: WallEstimator.on_depth)
+DEPTH_IN_GATE, DEPTH_FIRST, DEPTH_NAN, DEPTH_OUTSIDE = 0, 1, 2, 3
+
+
+@njit(cache=True)
+def depth_gate(st, t: float, z: float, gate_m: float, rate_max_mps: float) -> int:
+    """The depth gate (module docstring): a depth of CO ``z`` (m) at ``t`` (s) against the
+    last accepted sample's (``_DZ``, ``_DEPTH_T``): within ``gate_m`` plus ``rate_max_mps``
+    per second since it, or the first sample, taken (written into ``st``). Returns
+    :data:`DEPTH_IN_GATE`, :data:`DEPTH_FIRST`, :data:`DEPTH_NAN` or :data:`DEPTH_OUTSIDE`
+    (nothing written for the last two)."""
+    if not math.isfinite(z):
+        return DEPTH_NAN
+    if st[_HAS_DEPTH] == 0.0:
+        st[_HAS_DEPTH], st[_DZ], st[_DEPTH_T] = 1.0, z, t
+        return DEPTH_FIRST
+    jump = z - st[_DZ]
+    dt = t - st[_DEPTH_T]
+    allowed = gate_m + rate_max_mps * (dt if dt > 0.0 else 0.0)
+    if abs(jump) <= allowed:
+        st[_HAS_DEPTH], st[_DZ], st[_DEPTH_T] = 1.0, z, t
+        return DEPTH_IN_GATE
+    return DEPTH_OUTSIDE
+
+
+_intake_dvl, _intake_gyro = intake_dvl.py_func, intake_gyro.py_func
+_intake_attitude, _depth_gate = intake_attitude.py_func, depth_gate.py_func
 
 
 class _Latest:
@@ -846,28 +918,25 @@ class WallEstimator:
 
     # ---------------------------------------------------------------------- intake
     def on_dvl(self, s: DvlSample) -> None:
-        """Latest-value intake of a DVL sample (an invalid one starts the hold timer)."""
-        if s.valid and _isfinite(s.u) and _isfinite(s.v) and _isfinite(s.w):
-            self._dvl_s, st = s, self._stv   # (the _dvl descriptor's, and the hold timer's)
-            _put_dvl(st, s)
-            st[_DVL_LOST] = 0.0
-        elif self._st[_DVL_LOST] == 0.0:
-            self._dvl_lost_t = float(s.t)
+        """Latest-value intake of a DVL sample (an invalid one starts the hold timer:
+        :func:`intake_dvl`)."""
+        if _intake_dvl(self._stv, s.t, s.u, s.v, s.w, s.valid):
+            self._dvl_s = s   # (the _dvl descriptor's; its floats stored by intake_dvl)
 
     def on_gyro(self, s: GyroSample) -> None:
-        """Latest-value intake of the yaw rate (invalid samples are ignored)."""
-        if s.valid and _isfinite(s.r):
+        """Latest-value intake of the yaw rate (invalid samples are ignored: :func:`intake_gyro`)."""
+        if _intake_gyro(self._stv, s.t, s.r, s.valid):
             self._gyro_s = s   # (the _gyro descriptor's)
-            _put_gyro(self._stv, s)
 
     def on_attitude(self, s: AttitudeSample) -> None:
-        """Latest-value intake of roll and pitch (the absolute yaw is not used)."""
-        if _isfinite(s.phi) and _isfinite(s.theta):
+        """Latest-value intake of roll and pitch (the absolute yaw is not used:
+        :func:`intake_attitude`)."""
+        if _intake_attitude(self._stv, s.t, s.phi, s.theta):
             self._att_s = s   # (the _att descriptor's)
-            _put_att(self._stv, s)
 
     def on_depth(self, s: DepthSample) -> bool:
-        """Intake of the depth of CO, gated against the last accepted sample.
+        """Intake of the depth of CO, gated against the last accepted sample
+        (:func:`depth_gate`; the refusals' count, text and the reacquire rule here).
 
         Returns
         -------
@@ -875,22 +944,22 @@ class WallEstimator:
             False when the sample is refused (non-finite, or a jump no vehicle makes: see
             the module docstring); ``last_depth_refusal`` then says why.
         """
-        if not math.isfinite(s.z):
+        verdict = _depth_gate(self._stv, s.t, s.z, self.depth_gate_m, self.depth_rate_max_mps)
+        if verdict == DEPTH_IN_GATE:
+            self._depth_s = s   # (the _depth descriptor's: its floats stored by depth_gate)
+            self._depth_refused_since = None
+            return True
+        if verdict == DEPTH_FIRST:
+            self._depth_s = s
+            return True
+        if verdict == DEPTH_NAN:
             self.depth_refused += 1
             self.last_depth_refusal = f"depth {s.z!r} is not a number"
             return False
-        last = self._depth_s   # (the _depth descriptor's)
-        if last is None:
-            self._depth = s
-            return True
+        last = self._depth_s
         jump = s.z - last.z
         dt = s.t - last.t
         allowed = self.depth_gate_m + self.depth_rate_max_mps * (dt if dt > 0.0 else 0.0)
-        if abs(jump) <= allowed:
-            self._depth_s = s   # (the _depth descriptor's)
-            _put_depth(self._stv, s)
-            self._depth_refused_since = None
-            return True
         if self._depth_refused_since is None:
             self._depth_refused_since = float(s.t)
         if s.t - self._depth_refused_since >= self.depth_reacquire_s:

@@ -51,6 +51,22 @@ def warm_laws() -> None:
     true_wall_state(np.zeros(6), np.zeros(6), Wall())
 
 
+def warm_stretch() -> None:
+    """The engine's compiled quiet tick (core.engine.stretch.quiet_tick_nb) with the kit's
+    types: a calm SERVOING run at fix fidelity fed through ``Engine.quiet_tick``."""
+    from core.engine.stretch import rows_of_samples
+    sim, link, cfg = build(load_scenario("paper-calm"), 1, fidelity="fix")
+    eng = Engine(link, cfg)
+    eng.command({"op": "arm"})
+    run_lockstep(eng, link, 1.0)
+    rows = np.zeros((16, 8))
+    for _ in range(25):
+        link.advance(cfg.period_s)
+        got = rows_of_samples(link.poll(), rows)
+        if got is not None:   # (a tick with a detection: dropped, this is only the warm-up)
+            eng.quiet_tick(*got)
+
+
 def main() -> None:
     t0 = time.perf_counter()
     sim, link, cfg = build(load_scenario("paper-waves"), 1)
@@ -67,6 +83,7 @@ def main() -> None:
     sim.set_tau(np.zeros(4))
     sim.tau_command                # the command's clip called on its own (Simulator._settle)
     warm_laws()
+    warm_stretch()
     print(f"warm_numba: kernels compiled or loaded from the cache in {time.perf_counter() - t0:.1f} s")
 
 

@@ -20,6 +20,8 @@
 - ``core.engine.defaults_file``: the defaults file ``save_defaults`` writes
 - ``core.engine.telemetry``: the telemetry snapshot and the recorder's records
 - ``core.engine.state``: the engine's whole state (``snapshot`` / ``restore``), a recording's start
+- ``core.engine.stretch``: the quiet tick compiled from the sensors' rows (a stretch of steady
+  ticks between events: ``stretch_kit``, ``quiet_tick_nb``, ``finish_tick``, ``end_stretch``)
 
 Telemetry units: the ``estimate`` block is SI (psi, phi, theta in rad), as the estimator
 produces it; operator-facing angles carry ``_deg`` (``setpoint.psi_d_deg``,
@@ -64,6 +66,7 @@ from core.engine.machine import FailsafeState, LostState, ModeState
 from core.engine.perception import Perception
 from core.engine.telemetry import Telemetry, _Stats
 from core.engine.scanning import Scanning
+from core.engine.stretch import Stretch
 from core.engine.watchdog import Watchdog
 
 #: today's public names of ``core.engine`` (every ``from core.engine import ...`` keeps working)
@@ -88,7 +91,7 @@ _NAN = math.nan
 
 
 class Engine(ModeLadder, ControlLaws, Perception, LostWall, Evasion, Ident, Watchdog,
-             Commands, Telemetry, Scanning):
+             Commands, Telemetry, Scanning, Stretch):
     """The fixed-rate control engine.
 
     Parameters
@@ -222,27 +225,46 @@ class Engine(ModeLadder, ControlLaws, Perception, LostWall, Evasion, Ident, Watc
         return self._frame
 
     def tick(self) -> np.ndarray:
-        """One control period: poll, fuse, detect, control, send thrust. Returns tau (4,)."""
+        """One control period: poll, fuse, detect, control, send thrust. Returns tau (4,).
+
+        Its stages, each a method that the compiled quiet tick's Python continuation
+        (:meth:`finish_tick`, core.engine.stretch) goes on from too: the clock
+        (:meth:`_tick_clock`), the intake and the estimate (:meth:`_tick_from`), the ladder
+        and the law (:meth:`_tick_after_intake`, :meth:`_tick_law`), the rest
+        (:meth:`_tick_after_law`)."""
         c0 = _perf_counter()
-        link, stats = self.link, self.stats
+        if self._kit is not None:   # a stretch under way (core.engine.stretch) ends here
+            self.end_stretch()
+            self._kit = None
+        link = self.link
         try:
             t = float(link.now())
         except Exception:
             t = self.t
-        if self._last_tick_t is not None:
-            stats.period.append(t - self._last_tick_t)
-        self._last_tick_t = t
-        self.t = t
-        # the samples by device, counted in locals (the order of core.recording.base.SAMPLE_DEVICES)
-        n_dvl = n_gyro = n_att = n_depth = n_sonar = 0
-        # (a frame's or a beam's list made when one comes: most ticks have neither)
-        frames: list[SonarFrame | SonarDetection] | tuple = ()
-        beams: list[SonarBeam] | tuple = ()
+        self._tick_clock(t)
         try:
             samples = link.poll()
         except Exception as exc:
             samples = ()
             self._link_error(f"poll failed: {exc}")
+        return self._tick_from(t, samples, c0)
+
+    def _tick_clock(self, t: float) -> None:
+        """The tick's time ``t`` (s): the loop period's statistic, the engine's clock."""
+        if self._last_tick_t is not None:
+            self.stats.period.append(t - self._last_tick_t)
+        self._last_tick_t = t
+        self.t = t
+
+    def _tick_from(self, t: float, samples, c0: float) -> np.ndarray:
+        """The tick at ``t`` from its ``samples`` (the link's poll): the intake, the estimate,
+        then the rest (:meth:`_tick_after_intake`). ``c0``: the tick's start
+        (``time.perf_counter``). Returns tau (4,)."""
+        # the samples by device, counted in locals (the order of core.recording.base.SAMPLE_DEVICES)
+        n_dvl = n_gyro = n_att = n_depth = n_sonar = 0
+        # (a frame's or a beam's list made when one comes: most ticks have neither)
+        frames: list[SonarFrame | SonarDetection] | tuple = ()
+        beams: list[SonarBeam] | tuple = ()
         fu, nav_t = self.fusion, self._nav_t
         on_gyro = fu.on_gyro   # (bound once a tick: two gyro samples a tick at 100 Hz)
         for s in samples:
@@ -288,6 +310,11 @@ class Engine(ModeLadder, ControlLaws, Perception, LostWall, Evasion, Ident, Watc
         self._tick_samples = (n_dvl, n_gyro, n_att, n_depth, n_sonar)
         est = fu.propagate(t)
         self.estimate = est
+        return self._tick_after_intake(t, est, frames, beams, c0)
+
+    def _tick_after_intake(self, t: float, est: Estimate, frames, beams, c0: float) -> np.ndarray:
+        """The tick after its intake and estimate ``est``: the mode ladder, the thrust's
+        judgement, the law (:meth:`_tick_law`) and the rest. Returns tau (4,)."""
         # a quiet tick of eqs. 7-8 on the estimate leaves its surge look to its law's
         # compiled call (ModeLadder._update_mode sets _look; ControlLaws._follow runs it)
         self._update_mode(t, est)
@@ -296,13 +323,28 @@ class Engine(ModeLadder, ControlLaws, Perception, LostWall, Evasion, Ident, Watc
         # into the tuning journal as it is sent (_follow; it then sets _journal_t NaN); judged
         # again by the law when a look it ran had news the ladder walked on (_thrust_on)
         self._journal_t, self._thrust_on = t, self._thrust_is_on()
+        return self._tick_law(t, est, self._control, (est,), frames, beams, c0)
+
+    def _tick_law(self, t: float, est: Estimate, law: Callable, args: tuple, frames, beams,
+                  c0: float) -> np.ndarray:
+        """The tick's law (``law(*args)``: :meth:`_control`; a quiet tick broken within
+        ``_follow``, its part after the break) within the tick's journal time, a look it
+        left run after it, then the rest (:meth:`_tick_after_law`). Returns tau (4,)."""
         try:
-            tau = self._control(est)
+            tau = law(*args)
             if self._look is not None:   # a look the law left (a law not _follow's)
                 tau = self._run_left_look(t, est, tau)
             taken = self._journal_t != self._journal_t   # (NaN: the law took the tick)
         finally:   # (only within the tick's law, also when it raises)
             self._journal_t, self._look = _NAN, None
+        return self._tick_after_law(t, est, tau, taken, frames, beams, c0)
+
+    def _tick_after_law(self, t: float, est: Estimate, tau: np.ndarray, taken: bool, frames,
+                        beams, c0: float) -> np.ndarray:
+        """The tick after its law's thrust ``tau`` (``taken``: the law took the tick into the
+        journal): what is sent, the frames, the saturation alert, the journal, the loop
+        statistics, the recorder and the link's report. Returns tau (4,)."""
+        link, stats = self.link, self.stats
         thrust_on = self._thrust_on
         # (the floats the tick record takes too)
         tau_f = tau.tolist() if thrust_on else _ZERO4

@@ -15,7 +15,7 @@ import math
 from dataclasses import replace as _replace
 from operator import attrgetter
 
-from core.control import nearest_wall
+from core.control import nearest_wall_py as nearest_wall
 from core.fossen import wrap
 from core.fusion import Estimate
 from core.modes import DISARMED, MODE_TABLE, TOO_NEAR, ModeTable, Transition

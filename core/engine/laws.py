@@ -130,13 +130,30 @@ class ControlLaws:
                      self.config.period_s, x_d, z_d, ydot_d, seg, t, self._thrust_on, True,
                      look)
         if type(out) is int:   # the look's news, judged before any law
-            news = self._surge_news(out, look)
-            if news is not None:   # (as ModeLadder._update_mode on a tick look's news)
-                self._walk_on_news(self.t, est, None, "watch_surge", news)
-                self._thrust_on = self._thrust_is_on()
-            return self._control(est)
+            return self._follow_news(out, look, est)
+        return self._follow_took(out, est, x_d, ydot_d, seg)
+
+    def _follow_news(self, code: int, look: tuple, est: Estimate) -> np.ndarray:
+        """:meth:`_follow` when the surge look it ran (``look``) had something to say
+        (``code``, the monitor's step's): its news walked on as ``ModeLadder._update_mode``
+        walks on a tick look's news, the thrust judged again, the law of the mode the ladder
+        left flown. Returns tau (4,). (Also the engine's quiet tick broken there:
+        ``Engine.finish_tick``.)"""
+        news = self._surge_news(code, look)
+        if news is not None:   # (as ModeLadder._update_mode on a tick look's news)
+            self._walk_on_news(self.t, est, None, "watch_surge", news)
+            self._thrust_on = self._thrust_is_on()
+        return self._control(est)
+
+    def _follow_took(self, out: tuple, est: Estimate, x_d: float | None, ydot_d: float | None,
+                     seg) -> np.ndarray:
+        """:meth:`_follow` after its law ran (``out``: ``WallFollower.tick``'s tuple; ``seg``
+        the journal's segment it took the tick into, or None): the tick's raw thrust,
+        saturation, integral force, errors and along-wall speed set. Returns tau (4,).
+        (Also the engine's quiet tick broken after its law: ``Engine.finish_tick``.)"""
         if seg is not None:
             self._journal_t = _NAN   # (the law took the tick into the journal)
+        sp = self.follower.setpoint
         tau, self.tau_raw, self.saturated, _, _, e_x, e_psi, e_z, e_ydot, self.tau_i = out
         self.ydot_d_in_force = sp.ydot_d if ydot_d is None else float(ydot_d)
         self.errors = {"e_x": e_x if x_d is None else float(est.x - sp.x_d),   # (x - x_d)

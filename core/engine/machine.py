@@ -21,6 +21,8 @@ import sys
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, Callable
 
+from numba import njit
+
 from core.modes import DISARMED
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -217,10 +219,21 @@ class Situation:
         return self._nav[0] or self.link_problem
 
 
+@njit(cache=True)
+def credible_of(valid: bool, fix_age_s: float, lost_wall_timeout_s: float) -> bool:
+    """A credible wall: an estimate ``valid`` whose fix is no older than
+    ``lost_wall_timeout_s`` (``fix_age_s``, s). Compiled for the engine's quiet tick
+    (core.engine.stretch); :func:`credible` calls its Python."""
+    return valid and fix_age_s <= lost_wall_timeout_s
+
+
+_credible_of = credible_of.py_func
+
+
 def credible(est: "Estimate", lost_wall_timeout_s: float) -> bool:
-    """A credible wall: the estimate valid and its fix no older than ``lost_wall_timeout_s``
-    (s): :attr:`Situation.credible`, and what a calm tick watches of it (:class:`Calm`)."""
-    return bool(est.valid) and est.fix_age_s <= lost_wall_timeout_s
+    """A credible wall (:func:`credible_of`) of the estimate ``est``: :attr:`Situation.credible`,
+    and what a calm tick watches of it (:class:`Calm`)."""
+    return _credible_of(bool(est.valid), est.fix_age_s, lost_wall_timeout_s)
 
 
 #: how far before a deadline a calm tick walks again, s (a guard's ``t - since > limit`` and

@@ -102,6 +102,10 @@ NOT_STATE: dict[str, dict[str, tuple[str, str]]] = {
         "_look": (EPHEMERAL, "within a tick only: a quiet tick's surge look left to its law"),
         "_thrust_on": (EPHEMERAL, "within a tick only: whether its thrust is sent, judged "
                                   "before its law"),
+        "_kit": (EPHEMERAL, "the quiet stretch under way: its kit of the engine's arrays "
+                            "(core.engine.stretch; its objects made at its end)"),
+        "_kit_c0": (EPHEMERAL, "wall clock of the stretch's last made ticks (timing only)"),
+        "_kit_calm": (DERIVED, "the calm the stretch's kit was made for"),
     },
     "follower": {
         "lever_arm": (CONFIG, "EngineConfig.lever_arm"),

@@ -1,0 +1,522 @@
+"""The engine's quiet tick compiled: a stretch of steady ticks between events (issue 25).
+
+A *quiet* tick is one on which nothing happens that needs the engine's Python: the mode
+ladder's calm holds (:class:`core.engine.machine.Calm`), the mode is flown by eqs. 7-8 on the
+estimate (SERVOING, CORNER: ``ControlLaws._follow``), no sonar frame comes, the surge monitor
+has nothing to say, no axis saturates. :func:`quiet_tick_nb` is such a tick in ONE compiled
+call from the sensors' sample rows, exact to :meth:`core.engine.Engine.tick` on it: the
+intake (the estimator's own compiled rules, :func:`core.fusion.intake_dvl` ...), the
+estimate (:func:`core.fusion.propagate_state`), the calm's watches (the deadline, a credible
+wall, the standoff's ``x - 2 sigma_x``, the navigation ages: :func:`core.engine.machine.
+credible_of`, :func:`core.control.nearest_wall`), the surge look and eqs. 7-8 with the
+tuning journal's tick (:func:`core.control.looked_control_tick`) and what the tick sends
+(:func:`core.control.thrust_sent`). Every rule is the one function the Python path calls.
+
+**The contract**: :func:`quiet_tick_nb` either completes its tick exactly as ``Engine.tick``
+would (returns :data:`QUIET`), or it stops at a stage boundary with the engine's arrays as
+``Engine.tick`` has them there and returns the stage's code; ``Engine.finish_tick(code, rows,
+m)`` then does the rest of that tick in Python (the tick's samples made from the rows). The
+Python objects of a stretch (the estimator's latest samples, ``Engine._nav_t``, the Estimate,
+the errors dict, ``tau``, the loop statistics, the journal's segment time) are made only at
+its end or break, by ``Engine.end_stretch()``, from the kit's arrays; ``Engine.snapshot()``
+and a recording's records then see exactly what the per-tick path leaves.
+
+The sample rows (``rows[:m]``, float64 ``(>= m, 8)``): the layout of ``sim.sensors``' rows
+(column 0 the kind: 0 DVL, 1 gyro, 2 attitude, 3 depth; column 1 the time, s; then the
+values as the samples carry them: DVL u, v, w (m/s), altitude (m), column 6 its bottom lock
+(1.0 valid); gyro r (rad/s, always valid); attitude phi, theta, psi (rad); depth z (m, the
+reading as its DepthSample has it); column 7 is not read). :func:`samples_of_rows` makes the
+sample objects of rows (the Python path's), :func:`rows_of_samples` the rows of samples.
+
+What breaks a stretch (the tick goes to Python at that stage, :data:`STAGES`):
+
+- :data:`BREAK_INTAKE` (nothing of the tick done): a row of another kind, a depth sample the
+  gate refuses or that is not a number (the Python path alerts, counts, may take a jump);
+- :data:`BREAK_PROPAGATE` (the intake done): the estimator's history ring full, or a time
+  before its last tick (the Python propagate grows it / restamps);
+- :data:`BREAK_CALM` (the estimate made): the health check due (``HEALTH_CHECK_S``), the
+  calm's deadline, a watch failing, the DVL's velocity not fresh or the estimate's velocity
+  not finite (the ladder then runs the look or walks, in Python);
+- :data:`BREAK_LOOK` (the surge monitor's step run, or left to its update): news from it;
+- :data:`BREAK_LAW` (the law and the journal's tick run): an axis saturated (the
+  saturation alert's timer) or a thrust that is not finite (the alarm).
+
+What is checked once, when the kit is made (``Engine.stretch_kit``, None when any fails):
+the calm built and its key (``CALM_KEY``) the engine's (only events change it), one tick look
+(the surge monitor's) left to ``_follow`` in the mode, the thrust on, the three navigation
+devices heard, no recorder, no link report, no sonar beams, no open saturation, no refusal
+run of the depth gate, the journal's segment the law's (no step test holding, no command
+pending).
+
+Timing figures: the ``compute`` entries of a stretch's ticks are the stretch's wall time over
+its ticks (each tick the mean), its ``wall_period`` entries likewise (timing fields only).
+"""
+from __future__ import annotations
+
+import math
+import os
+import time
+
+import numpy as np
+from numba import njit
+
+from core.control import SATURATION_FLAGS, looked_control_tick, nearest_wall, thrust_sent
+from core.engine.config import DVL_FRESH_S, HEALTH_CHECK_S
+from core.engine.ladder import CALM_KEY
+from core.engine.machine import credible_of
+from core.fusion import (_AGE, _T, _CODE, _PSI, _R, _THETA, _PHI, _U, _V, _VAR_X,
+                         _W, _X, _YDOT, _Z, DEPTH_FIRST, DEPTH_IN_GATE, depth_gate,
+                         intake_attitude, intake_dvl, intake_gyro, propagate_state)
+from core.messages import AttitudeSample, DepthSample, DvlSample, GyroSample, slot_maker
+
+#: the stage codes of :func:`quiet_tick_nb` (0: the tick done quiet)
+QUIET, BREAK_INTAKE, BREAK_PROPAGATE, BREAK_CALM, BREAK_LOOK, BREAK_LAW = range(6)
+#: each code's stage, as ``Engine.finish_tick`` goes on from it
+STAGES = {BREAK_INTAKE: "intake (nothing done)", BREAK_PROPAGATE: "the estimate",
+          BREAK_CALM: "the mode ladder", BREAK_LOOK: "the surge look's news",
+          BREAK_LAW: "after the law (saturation, a non-finite thrust)"}
+
+#: the sample rows' columns (sim.sensors' layout)
+ROW_COLUMNS = 8
+KIND_DVL, KIND_GYRO, KIND_ATT, KIND_DEPTH = 0.0, 1.0, 2.0, 3.0
+
+# The kit's figures and state ``ke`` (float64): the calm's watches, the navigation devices'
+# last sample times, the health check's, the surge look's, the setpoint and period, the
+# thrust's judgement, the depth gate's figures; then what the completed ticks leave (the last
+# tick's time, its samples by kind, errors, saturation flags and the thrust it sent) and the
+# broken tick's look code, the ticks completed and those already made into objects
+(K_UNTIL, K_NEAR_MIN, K_NEAR_MAX, K_CREDIBLE, K_LOST_TIMEOUT, K_NAV_ON, K_NAV_FROM, K_NAV_LIMIT,
+ K_NAV_DVL, K_NAV_GYRO, K_NAV_DEPTH, K_HEALTH_T, K_HEALTH_S, K_DVL_FRESH, K_LEVER_X, K_XD, K_ZD,
+ K_PSID, K_YDOTD, K_DT, K_THRUST_ON, K_GATE, K_RATE, K_LAST_T, K_N_DVL, K_N_GYRO, K_N_ATT,
+ K_N_DEPTH, K_E_X, K_E_PSI, K_E_Z, K_E_YDOT, K_FLAGS, K_LOOK_CODE, K_TICKS, K_SYNCED, K_T,
+ K_TAKEN_DVL, K_TAKEN_GYRO, K_TAKEN_ATT, K_TAKEN_DEPTH, K_TAU0, K_TAU1, K_TAU2, K_TAU3,
+ K_LAW_TAU) = range(46)
+#: (K_LAW_TAU: 4 floats, a broken tick's law's thrust)
+K_SIZE = K_LAW_TAU + 4
+#: the loop-period ring's length (``_Stats.period``'s: its last ``n`` ticks)
+PERIOD_RING = 500
+
+
+@njit(cache=True)
+def _prescan(rows: np.ndarray, m: int, st: np.ndarray, gate: float, rate: float) -> bool:
+    """Whether the rows ``rows[:m]`` take the quiet intake: every row of the four kinds and
+    every depth the gate takes (:func:`core.fusion.depth_gate` judged on a copy of ``st``:
+    nothing written)."""
+    scratch = st
+    copied = False
+    for j in range(m):
+        kind = rows[j, 0]
+        if kind == KIND_DEPTH:
+            if not copied:
+                scratch = st.copy()
+                copied = True
+            v = depth_gate(scratch, rows[j, 1], rows[j, 2], gate, rate)
+            if v != DEPTH_IN_GATE and v != DEPTH_FIRST:
+                return False
+        elif kind != KIND_DVL and kind != KIND_GYRO and kind != KIND_ATT:
+            return False
+    return True
+
+
+@njit(cache=True)
+def quiet_tick_nb(ek, rows: np.ndarray, m: int, t: float, tau_out: np.ndarray,
+                  rec_out: np.ndarray) -> int:
+    """The engine's quiet tick at ``t`` (s) from the sample rows ``rows[:m]`` (the module
+    docstring's layout), compiled: exact to ``Engine.tick`` on it, or stopped at a stage.
+
+    Parameters
+    ----------
+    ek : tuple
+        The engine's kit (``Engine.stretch_kit``): the estimator's state and ring, the surge
+        monitor's ring, state and constants, the follower's work array and law constants,
+        the journal's open segment, the kit's figures ``ke`` (``K_*``), the last taken row
+        of each kind (4, 8) and the loop-period ring.
+    rows : ndarray, shape (>= m, 8)
+    m : int
+    t : float
+        The tick's time (the link's clock), s.
+    tau_out : ndarray, shape (4,)
+        Written: the thrust the tick sends (X, Y, Z N, N N m) when it returns :data:`QUIET`
+        (or :data:`BREAK_LAW`: the law's saturated thrust, for Python to judge).
+    rec_out : ndarray, shape (9,)
+        Written when QUIET: the estimate's x, psi, z, ydot, the along-wall speed in force
+        (m, rad, m, m/s, m/s) and the thrust sent (4).
+
+    Returns
+    -------
+    int
+        :data:`QUIET`, or the stage code the Python continues from (``Engine.finish_tick``).
+    """
+    st, ring, mbuf, mst, mk, work, law, seg, ke, last, per = ek
+    gate, rate = ke[K_GATE], ke[K_RATE]
+    ke[K_T] = t
+    # 1. the intake (core.engine.Engine.tick's loop over the samples; the estimator's rules)
+    if not _prescan(rows, m, st, gate, rate):
+        return BREAK_INTAKE
+    n_dvl = n_gyro = n_att = n_depth = 0
+    for j in range(m):
+        kind = rows[j, 0]
+        ts = rows[j, 1]
+        if kind == KIND_GYRO:
+            if intake_gyro(st, ts, rows[j, 2], True):
+                last[1, :] = rows[j, :]
+                ke[K_TAKEN_GYRO] = 1.0
+            n_gyro += 1
+            ke[K_NAV_GYRO] = ts   # (a gyro row is valid)
+        elif kind == KIND_ATT:
+            if intake_attitude(st, ts, rows[j, 2], rows[j, 3]):
+                last[2, :] = rows[j, :]
+                ke[K_TAKEN_ATT] = 1.0
+            n_att += 1
+        elif kind == KIND_DVL:
+            valid = rows[j, 6] != 0.0
+            if intake_dvl(st, ts, rows[j, 2], rows[j, 3], rows[j, 4], valid):
+                last[0, :] = rows[j, :]
+                ke[K_TAKEN_DVL] = 1.0
+            n_dvl += 1
+            if valid:
+                ke[K_NAV_DVL] = ts
+        else:
+            depth_gate(st, ts, rows[j, 2], gate, rate)   # (in the gate: the prescan's verdict)
+            last[3, :] = rows[j, :]
+            ke[K_TAKEN_DEPTH] = 1.0
+            n_depth += 1
+            ke[K_NAV_DEPTH] = ts
+    ke[K_N_DVL], ke[K_N_GYRO], ke[K_N_ATT], ke[K_N_DEPTH] = n_dvl, n_gyro, n_att, n_depth
+    # 2. the estimate (WallEstimator.propagate)
+    if propagate_state(t, st, ring) != 0:
+        return BREAK_PROPAGATE
+    # 3. the ladder's calm (ModeLadder._update_mode): no health check due, the deadline, the
+    # watches on their quiet side
+    if t - ke[K_HEALTH_T] >= ke[K_HEALTH_S] or not t < ke[K_UNTIL]:
+        return BREAK_CALM
+    if ke[K_CREDIBLE] >= 0.0 and credible_of(st[_CODE] == 0.0, st[_AGE],
+                                             ke[K_LOST_TIMEOUT]) != (ke[K_CREDIBLE] != 0.0):
+        return BREAK_CALM
+    if ke[K_NEAR_MIN] != -math.inf:
+        near = nearest_wall(st[_X], st[_VAR_X])
+        if not (ke[K_NEAR_MIN] <= near <= ke[K_NEAR_MAX]):
+            return BREAK_CALM
+    if ke[K_NAV_ON] != 0.0:
+        oldest = min(ke[K_NAV_DVL], ke[K_NAV_GYRO], ke[K_NAV_DEPTH])
+        if not t < max(oldest, ke[K_NAV_FROM]) + ke[K_NAV_LIMIT]:
+            return BREAK_CALM
+    # 4. the surge look (Evasion._surge_look: a fresh DVL velocity, finite inputs) and eqs.
+    # 7-8 with the journal's tick (ControlLaws._follow -> core.control.looked_control_tick)
+    if not t - ke[K_NAV_DVL] <= ke[K_DVL_FRESH]:
+        return BREAK_CALM
+    x, psi, z = st[_X], st[_PSI], st[_Z]
+    u, v, w, r, phi, theta = st[_U], st[_V], st[_W], st[_R], st[_PHI], st[_THETA]
+    if not math.isfinite(u + v + w + r + phi + theta):
+        return BREAK_CALM
+    thrust_on = ke[K_THRUST_ON] != 0.0
+    code, flags, e_x, e_psi, e_z, e_ydot, _, _ = looked_control_tick(
+        mbuf, mst, mk, t, ke[K_TAU0], u, v, w, r, phi, theta, psi, ke[K_LEVER_X],
+        x, psi, z, phi, theta, u, v, w, r, ke[K_XD], ke[K_ZD], ke[K_PSID], ke[K_YDOTD], work,
+        law, ke[K_DT], tau_out, seg, t, thrust_on)
+    if code != 0:
+        ke[K_LOOK_CODE] = code
+        return BREAK_LOOK
+    ke[K_E_X], ke[K_E_PSI], ke[K_E_Z], ke[K_E_YDOT], ke[K_FLAGS] = e_x, e_psi, e_z, e_ydot, flags
+    if flags != 0 or not thrust_sent(tau_out, thrust_on):
+        for i in range(4):
+            ke[K_LAW_TAU + i] = tau_out[i]
+        return BREAK_LAW
+    # 5. the tick's end: what it sent, its loop period, the journal's time (Engine.tick)
+    k = int(ke[K_TICKS])
+    per[k % PERIOD_RING] = t - ke[K_LAST_T]
+    ke[K_LAST_T] = t
+    ke[K_TAU0], ke[K_TAU1], ke[K_TAU2], ke[K_TAU3] = tau_out[0], tau_out[1], tau_out[2], tau_out[3]
+    ke[K_TICKS] = k + 1
+    rec_out[0], rec_out[1], rec_out[2], rec_out[3] = x, psi, z, st[_YDOT]
+    rec_out[4] = ke[K_YDOTD]
+    rec_out[5], rec_out[6], rec_out[7], rec_out[8] = tau_out[0], tau_out[1], tau_out[2], tau_out[3]
+    return QUIET
+
+
+_dvl_sample = slot_maker(DvlSample)
+_gyro_sample = slot_maker(GyroSample)
+_attitude_sample = slot_maker(AttitudeSample)
+_depth_sample = slot_maker(DepthSample)
+
+
+def sample_of_row(r: list) -> DvlSample | GyroSample | AttitudeSample | DepthSample:
+    """The sample object of one row (a list of its 8 floats), as the simulator's sensors
+    make it (an invalid DVL's velocity and altitude NaN)."""
+    j = r[0]
+    if j == KIND_GYRO:
+        return _gyro_sample(r[1], r[2], True)
+    if j == KIND_ATT:
+        return _attitude_sample(r[1], r[2], r[3], r[4])
+    if j == KIND_DEPTH:
+        return _depth_sample(r[1], r[2])
+    if j == KIND_DVL:
+        if r[6]:
+            return _dvl_sample(r[1], r[2], r[3], r[4], True, r[5])
+        nan = math.nan
+        return _dvl_sample(r[1], nan, nan, nan, False, nan)
+    raise ValueError(f"sample row of kind {j!r}: expected 0 (DVL), 1 (gyro), 2 (attitude) or "
+                     f"3 (depth)")
+
+
+def samples_of_rows(rows: np.ndarray, m: int) -> list:
+    """The sample objects of ``rows[:m]`` (what the link's ``poll`` returns for them)."""
+    return [sample_of_row(r) for r in rows[:m].tolist()]
+
+
+def rows_of_samples(samples, rows: np.ndarray | None = None) -> tuple[np.ndarray, int] | None:
+    """The rows of ``samples`` (DVL, gyro, attitude, depth samples; None if any other, or a
+    gyro sample marked invalid, which a row cannot say), into ``rows`` (grown if short) or a
+    new array. Returns (rows, m)."""
+    m = len(samples)
+    if rows is None or rows.shape[0] < m:
+        rows = np.zeros((max(16, m), ROW_COLUMNS))
+    for j, s in enumerate(samples):
+        typ = type(s)
+        if typ is DvlSample:
+            rows[j, :7] = (KIND_DVL, s.t, s.u, s.v, s.w, s.altitude, 1.0 if s.valid else 0.0)
+        elif typ is GyroSample:
+            if not s.valid:
+                return None
+            rows[j, :3] = (KIND_GYRO, s.t, s.r)
+        elif typ is AttitudeSample:
+            rows[j, :5] = (KIND_ATT, s.t, s.phi, s.theta, s.psi)
+        elif typ is DepthSample:
+            rows[j, :3] = (KIND_DEPTH, s.t, s.z)
+        else:
+            return None
+    return rows, m
+
+
+def stretch_enabled() -> bool:
+    """The stretch's one switch: off when the environment's ``SONARSERVO_STRETCH`` is ``0``
+    (every driver then ticks the Python way: the equivalence tests run both)."""
+    return os.environ.get("SONARSERVO_STRETCH", "1") != "0"
+
+
+_perf_counter = time.perf_counter
+#: the saturation flags of a tick that clipped no axis (core.control.SATURATION_FLAGS[0])
+_UNSATURATED = SATURATION_FLAGS[0]
+_NAV_KEYS = ("dvl", "gyro", "depth")
+
+
+class Stretch:
+    """The engine's side of a stretch (a part of :class:`core.engine.Engine`): its kit, its
+    bound, its end and the Python continuation of a tick it breaks (the module docstring)."""
+
+    #: the stretch's switch for this engine (None: :func:`stretch_enabled`, the environment's)
+    stretch_on: bool | None = None
+    #: the kit of the stretch under way (None: none), its start's wall clock
+    _kit: tuple | None = None
+    _kit_c0 = 0.0
+    _kit_calm = None
+
+    def stretch_kit(self) -> tuple | None:
+        """The kit for :func:`quiet_tick_nb` from the engine as its last tick left it, or
+        None when the next tick cannot be quiet (the module docstring's list: no calm, a
+        recorder, a report hook, an open saturation, a step test ...). The kit holds the
+        engine's own arrays (the estimator's, the surge monitor's, the follower's, the
+        journal's segment) and its own figures; it is the stretch's until
+        :meth:`end_stretch` (or :meth:`finish_tick`, or any Python tick: make a new one)."""
+        on = self.stretch_on
+        if not (stretch_enabled() if on is None else on):
+            return None
+        calm = self._calm
+        if (calm is None or self.recorder is not None or self._last_tick_t is None
+                or not (self.calm_ticks and self.steady_ticks)):
+            return None
+        ms = self.mode_state
+        looks = calm.looks
+        if (self.control_laws[ms.mode] != "_follow" or len(looks) != 1
+                or looks[0][0] != "watch_surge"):
+            return None
+        try:
+            if CALM_KEY(self) != calm.key:
+                return None
+        except (TypeError, ValueError):
+            return None
+        if (self.link is not self._report_link or self._report_to is not None
+                or self.sonar_beams or not self.frame_id or self._sat_since is not None
+                or self.saturated is not _UNSATURATED or not self._thrust_is_on()):
+            return None
+        fu, nav_t = self.fusion, self._nav_t
+        if fu._depth_refused_since is not None or len(nav_t) != 3 or any(
+                k not in nav_t for k in _NAV_KEYS):
+            return None
+        if calm.nav_n >= 0 and calm.nav_n != len(nav_t):
+            return None
+        f, tj = self.follower, self.tuning
+        sp = f.setpoint
+        ls = tj.law_segment
+        if (ls[0] is not sp or ls[1] is not f.gains or tj._command is not None
+                or tj.step.get("state") == "holding"):
+            return None
+        mon = self.surge_monitor
+        ke = np.zeros(K_SIZE)
+        ke[K_UNTIL], ke[K_NEAR_MIN], ke[K_NEAR_MAX] = calm.until, calm.near_min, calm.near_max
+        ke[K_CREDIBLE] = -1.0 if calm.credible is None else (1.0 if calm.credible else 0.0)
+        ke[K_LOST_TIMEOUT] = self.config.lost_wall_timeout_s
+        ke[K_NAV_ON] = 1.0 if calm.nav_n >= 0 else 0.0
+        ke[K_NAV_FROM], ke[K_NAV_LIMIT] = calm.nav_from, calm.nav_limit
+        ke[K_NAV_DVL], ke[K_NAV_GYRO], ke[K_NAV_DEPTH] = (nav_t["dvl"], nav_t["gyro"],
+                                                          nav_t["depth"])
+        ke[K_HEALTH_T], ke[K_HEALTH_S], ke[K_DVL_FRESH] = self._health_t, HEALTH_CHECK_S, DVL_FRESH_S
+        ke[K_LEVER_X] = float(f.lever_arm[0])
+        ke[K_XD], ke[K_ZD], ke[K_PSID], ke[K_YDOTD] = sp.x_d, sp.z_d, sp.psi_d, sp.ydot_d
+        ke[K_DT], ke[K_THRUST_ON] = self.config.period_s, 1.0
+        ke[K_GATE], ke[K_RATE] = fu.depth_gate_m, fu.depth_rate_max_mps
+        ke[K_LAST_T] = self._last_tick_t
+        ke[K_TAU0:K_TAU3 + 1] = self.tau
+        kit = (fu._st, fu._ring, mon._buf, mon._st, mon._k, f._work, f._law_k()[4], ls[2], ke,
+               np.zeros((4, ROW_COLUMNS)), np.zeros(PERIOD_RING))
+        self._kit, self._kit_c0, self._kit_calm = kit, _perf_counter(), calm
+        return kit
+
+    def stretch_bound(self, t: float) -> int:
+        """How many ticks from ``t`` (s, the next tick's time) on the stretch may run before
+        an engine event known now: the next health check (``HEALTH_CHECK_S``), the calm's
+        deadline. (A data event, a watch failing, breaks a tick instead; the compiled tick
+        checks these two itself too, so the bound is where a driver stops, not a guard.)"""
+        calm = self._calm
+        if calm is None:
+            return 0
+        end = min(self._health_t + HEALTH_CHECK_S, calm.until)
+        dt = self.config.period_s
+        n = (end - t) / dt
+        return max(0, int(math.ceil(n)) - 1) if math.isfinite(n) else 1 << 30
+
+    def end_stretch(self) -> None:
+        """The Python objects of the stretch's ticks so far made from its kit, as the
+        per-tick path leaves them after its last completed tick: the engine's clock, the
+        loop statistics (its compute and wall-period entries the stretch's mean), the
+        estimator's latest samples and ``_nav_t``, the tick's samples, the estimate, tau, the
+        errors, the raw thrust, saturation and integral force, the along-wall speed in
+        force, the journal's segment time. The kit stays the stretch's (a next call makes
+        only what came since)."""
+        kit = self._kit
+        if kit is None:
+            return
+        ke, last, per = kit[8], kit[9], kit[10]
+        fu = self.fusion
+        # the intake's objects (also of a broken tick's intake: its stage goes on from them)
+        if ke[K_TAKEN_DVL]:
+            r = last[0].tolist()
+            fu._dvl_s = _dvl_sample(r[1], r[2], r[3], r[4], True, r[5])
+        if ke[K_TAKEN_GYRO]:
+            r = last[1].tolist()
+            fu._gyro_s = _gyro_sample(r[1], r[2], True)
+        if ke[K_TAKEN_ATT]:
+            r = last[2].tolist()
+            fu._att_s = _attitude_sample(r[1], r[2], r[3], r[4])
+        if ke[K_TAKEN_DEPTH]:
+            r = last[3].tolist()
+            fu._depth_s = _depth_sample(r[1], r[2])
+        ke[K_TAKEN_DVL:K_TAKEN_DEPTH + 1] = 0.0
+        nav_t = self._nav_t
+        nav_t["dvl"], nav_t["gyro"], nav_t["depth"] = ke[K_NAV_DVL:K_NAV_DEPTH + 1].tolist()
+        ticks, synced = int(ke[K_TICKS]), int(ke[K_SYNCED])
+        n = ticks - synced
+        if n <= 0:
+            return
+        ke[K_SYNCED] = ticks
+        now = _perf_counter()
+        stats = self.stats
+        c_tick = (now - self._kit_c0) / n
+        self._kit_c0 = now
+        k = min(n, PERIOD_RING)
+        stats.period.extend(per[(ticks - k + i) % PERIOD_RING] for i in range(k))
+        stats.compute.extend([c_tick] * min(n, stats.compute.maxlen or n))
+        if c_tick > stats.period_s:
+            stats.overruns += n
+        sent = self._wall_clock()
+        if self.sent_monotonic is not None:
+            stats.wall_period.extend([(sent - self.sent_monotonic) / n]
+                                     * min(n, stats.wall_period.maxlen or n))
+        self.sent_monotonic = sent
+        t = float(ke[K_LAST_T])
+        self.t = self._last_tick_t = t
+        self._tick_samples = (int(ke[K_N_DVL]), int(ke[K_N_GYRO]), int(ke[K_N_ATT]),
+                              int(ke[K_N_DEPTH]), 0)
+        if fu._st[_T] == t:   # (the last propagate was the last completed tick's)
+            self.estimate = fu._estimate()
+        self.tau = np.array(ke[K_TAU0:K_TAU3 + 1])
+        f = self.follower
+        e_x, e_psi, e_z, e_ydot = ke[K_E_X:K_E_YDOT + 1].tolist()
+        self.errors = {"e_x": e_x, "e_psi_deg": math.degrees(e_psi), "e_z": e_z,
+                       "e_ydot": e_ydot}
+        self.tau_raw, self.saturated, self.tau_i = f._tau_raw, _UNSATURATED, f._f_I
+        self.ydot_d_in_force = f.setpoint.ydot_d
+        self.tuning._seg.t_last = t
+
+    def finish_tick(self, code: int, rows: np.ndarray, m: int) -> np.ndarray:
+        """The tick :func:`quiet_tick_nb` broke with ``code`` (its stage, :data:`STAGES`)
+        finished in Python from that stage, as ``Engine.tick`` does it (its samples made
+        from ``rows[:m]`` where the intake is still to do), its thrust sent through the link;
+        the stretch ended first (:meth:`end_stretch`) and the kit dropped. Returns tau (4,)."""
+        kit = self._kit
+        if kit is None:
+            raise RuntimeError("finish_tick: no stretch under way (stretch_kit made none)")
+        self.end_stretch()
+        self._kit = None
+        ke = kit[8]
+        t = float(ke[K_T])
+        c0 = _perf_counter()
+        self._tick_clock(t)
+        if code == BREAK_INTAKE:
+            return self._tick_from(t, samples_of_rows(rows, m), c0)
+        self._tick_samples = (int(ke[K_N_DVL]), int(ke[K_N_GYRO]), int(ke[K_N_ATT]),
+                              int(ke[K_N_DEPTH]), 0)
+        fu = self.fusion
+        est = fu.propagate(t) if code == BREAK_PROPAGATE else fu._estimate()
+        self.estimate = est
+        if code == BREAK_PROPAGATE or code == BREAK_CALM:
+            return self._tick_after_intake(t, est, (), (), c0)
+        # within _follow (the calm held, its look left to the law; the thrust on: the kit's)
+        self._journal_t, self._thrust_on = t, True
+        if code == BREAK_LOOK:
+            look = self._surge_look(t, est)   # (the arguments the compiled step had)
+            return self._tick_law(t, est, self._follow_news,
+                                  (int(ke[K_LOOK_CODE]), look, est), (), (), c0)
+        if code != BREAK_LAW:
+            raise ValueError(f"finish_tick: unknown stage code {code!r}")
+        f = self.follower
+        e_x, e_psi, e_z, e_ydot = ke[K_E_X:K_E_YDOT + 1].tolist()
+        out = (np.array(ke[K_LAW_TAU:K_LAW_TAU + 4]), f._tau_raw, SATURATION_FLAGS[int(ke[K_FLAGS])],
+               None, None, e_x, e_psi, e_z, e_ydot, f._f_I)
+        return self._tick_law(t, est, self._follow_took, (out, est, None, None, kit[7]), (),
+                              (), c0)
+
+    def quiet_tick(self, rows: np.ndarray, m: int) -> bool:
+        """One tick from the sample rows ``rows[:m]`` (the link's samples of this tick as
+        rows: the module docstring's layout) for a driver without a compiled loop (replay,
+        tests): compiled (:func:`quiet_tick_nb`) when it can be, else, or from where it
+        breaks, in Python; its thrust sent through the link, the engine's objects made as
+        ``Engine.tick`` leaves them. Returns True when the tick was quiet (compiled all
+        through)."""
+        link = self.link
+        c0 = _perf_counter()
+        try:
+            t = float(link.now())
+        except Exception:
+            t = self.t
+        kit = self._kit
+        if kit is not None and self._calm is not self._kit_calm:   # (a command between ticks)
+            self.end_stretch()
+            kit = self._kit = None
+        if kit is None:
+            kit = self.stretch_kit()
+        if kit is None:
+            self._tick_clock(t)
+            self._tick_from(t, samples_of_rows(rows, m), c0)
+            return False
+        tau = np.empty(4)
+        code = quiet_tick_nb(kit, rows, m, t, tau, np.empty(9))
+        if code:
+            self.finish_tick(code, rows, m)
+            return False
+        self.end_stretch()
+        try:
+            link.send_tau(self.tau)
+        except Exception as exc:
+            self._link_error(f"send_tau failed: {exc}")
+        return True

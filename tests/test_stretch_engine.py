@@ -1,0 +1,158 @@
+"""The engine's quiet tick compiled (core.engine.stretch): the same flight tick by tick.
+
+Each test flies a scenario twice from the same seed at fix fidelity: once the Python way
+(``Engine.tick`` polling the link), once feeding the same samples, polled from the link and
+turned into the sensors' rows, through ``Engine.quiet_tick`` (a tick with a sonar detection
+goes ``Engine.tick``: a stretch ends at a frame). Every tick's thrust, mode, reason, estimate,
+errors and along-wall speed, and at the end ``core.engine.state.snapshot``, must be the same
+(but the fix's ``compute_ms``, a timing figure); the ticks a calm breaks (a saturated axis,
+the surge monitor's news, a depth refusal) are finished in Python with the same result.
+"""
+from __future__ import annotations
+
+import dataclasses
+from collections import Counter
+
+import numpy as np
+import pytest
+
+import core.engine.stretch as stretch
+from core.engine import Engine
+from core.engine.state import snapshot
+from core.engine.stretch import (BREAK_CALM, BREAK_INTAKE, BREAK_LAW, BREAK_LOOK, QUIET,
+                                 rows_of_samples, samples_of_rows)
+from core.messages import AttitudeSample, DepthSample, DvlSample, GyroSample
+from sim.faults import parse_faults
+from sim.scenario import build, load_scenario
+
+
+class Polled:
+    """The simulated link, its samples polled by the test (the engine's ``poll`` returns
+    them when a tick goes the Python way with them)."""
+
+    def __init__(self, link) -> None:
+        self.__dict__["_link"] = link
+        self.__dict__["pending"] = None
+
+    def __getattr__(self, name):
+        return getattr(self._link, name)
+
+    def poll(self):
+        p = self.__dict__["pending"]
+        if p is None:
+            return self._link.poll()
+        self.__dict__["pending"] = None
+        return p
+
+
+def _untimed(v):
+    """An encoded state without its timing figures (a fix's ``compute_ms``)."""
+    if isinstance(v, dict):
+        return {k: _untimed(x) for k, x in v.items() if k != "compute_ms"}
+    if isinstance(v, list):
+        return [_untimed(x) for x in v]
+    return v
+
+
+def fly(name: str, seconds: float, quiet: bool, faults=(), seed: int = 3):
+    """Fly ``name`` for ``seconds``; returns (each tick's record, the end state, ticks quiet)."""
+    sc = load_scenario(name)
+    if faults:
+        sc = dataclasses.replace(sc, faults=parse_faults(list(faults), seconds))
+    _, link, cfg = build(sc, seed, "fix")
+    polled = Polled(link)
+    eng = Engine(polled, cfg)
+    assert eng.command({"op": "arm"})["ok"]
+    period = cfg.period_s
+    records, n_quiet, rows = [], 0, np.zeros((16, 8))
+    for _ in range(int(round(seconds / period))):
+        link.advance(period)
+        if quiet:
+            samples = link.poll()
+            got = rows_of_samples(samples, rows)
+            if got is None:   # a sonar detection: the Python tick
+                polled.__dict__["pending"] = samples
+                eng.tick()
+            else:
+                rows = got[0]
+                n_quiet += eng.quiet_tick(rows, got[1])
+        else:
+            eng.tick()
+        records.append((eng.t, eng.tau.tolist(), eng.mode, eng.mode_reason, repr(eng.estimate),
+                        repr(eng.errors), eng.ydot_d_in_force, eng._tick_samples))
+    state = snapshot(eng)
+    return records, {k: _untimed(v) for k, v in state.parts.items()}, n_quiet, eng
+
+
+@pytest.fixture
+def codes(monkeypatch):
+    """The stage codes the compiled quiet tick returned (counted around it)."""
+    seen = Counter()
+    nb = stretch.quiet_tick_nb
+
+    def counted(*args):
+        code = nb(*args)
+        seen[code] += 1
+        return code
+
+    monkeypatch.setattr(stretch, "quiet_tick_nb", counted)
+    return seen
+
+
+def assert_same_flight(name, seconds, faults=()):
+    ref, ref_state, _, _ = fly(name, seconds, False, faults)
+    got, got_state, n_quiet, eng = fly(name, seconds, True, faults)
+    for i, (a, b) in enumerate(zip(ref, got)):
+        assert a == b, f"tick {i} (t = {a[0]:.2f} s) differs"
+    assert len(ref) == len(got)
+    for part in ref_state:
+        assert got_state[part] == ref_state[part], f"state part {part} differs"
+    return n_quiet, len(ref), eng
+
+
+def test_quiet_ticks_fly_paper_calm_as_the_python_ticks(codes):
+    n_quiet, n, _ = assert_same_flight("paper-calm", 20.0)
+    assert n_quiet == codes[QUIET] and n_quiet > 0.8 * n   # most ticks of a calm run are quiet
+    assert codes[BREAK_CALM] > 0                             # the 4 Hz health check breaks it
+
+
+def test_quiet_ticks_fly_paper_waves_current_and_waves_as_the_python_ticks(codes):
+    n_quiet, n, _ = assert_same_flight("paper-waves", 20.0)
+    assert n_quiet > 0.7 * n
+    assert codes[BREAK_LAW] > 0   # a saturated tick finished in Python after its law
+
+
+def test_stuck_thruster_news_breaks_the_stretch_and_evades_the_same(codes):
+    # the surge thruster stuck in the waves: the monitor's news comes on a quiet tick, which
+    # Python finishes (the walk on the news, TOO NEAR's evasion), the same as the Python way
+    faults = [{"kind": "thruster", "axis": "X", "mode": "stuck", "start_s": 8.03,
+               "duration_s": 6.0}]
+    _, _, eng = assert_same_flight("paper-waves", 20.0, faults)
+    assert codes[BREAK_LOOK] >= 1
+    assert eng.surge_monitor.state()  # (the monitor's state compared in the snapshot above)
+
+
+def test_depth_spikes_and_dvl_loss_break_to_python_with_the_same_result(codes):
+    faults = [{"kind": "depth_spikes", "start_s": 6.0, "duration_s": 4.0, "probability": 0.3},
+              {"kind": "dvl_lock_loss", "start_s": 12.0, "duration_s": 0.6}]
+    _, _, eng = assert_same_flight("paper-waves", 16.0, faults)
+    assert codes[BREAK_INTAKE] >= 1          # a refused depth: the Python intake alerts
+    assert eng.fusion.depth_refused >= 1
+
+
+def test_switched_off_every_tick_goes_the_python_way(monkeypatch, codes):
+    monkeypatch.setenv("SONARSERVO_STRETCH", "0")
+    n_quiet, _, eng = assert_same_flight("paper-calm", 4.0)
+    assert n_quiet == 0 and not codes and eng.stretch_kit() is None
+
+
+def test_rows_give_back_the_samples_they_were_made_of():
+    samples = [DvlSample(1.0, 0.1, -0.2, 0.03, True, 4.5), GyroSample(1.0, 0.01),
+               AttitudeSample(1.01, 0.02, -0.01, 1.5), DepthSample(1.02, 0.8),
+               GyroSample(1.01, float("nan"))]
+    rows, m = rows_of_samples(samples)
+    assert m == 5 and repr(samples_of_rows(rows, m)) == repr(samples)   # (NaN: by repr)
+    lost = samples_of_rows(*rows_of_samples([DvlSample(2.0, float("nan"), float("nan"),
+                                                       float("nan"), False, float("nan"))]))[0]
+    assert lost.valid is False and lost.t == 2.0
+    assert rows_of_samples([GyroSample(1.0, 0.0, False)]) is None   # a row cannot say invalid
