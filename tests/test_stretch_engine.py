@@ -19,7 +19,7 @@ import pytest
 import core.engine.stretch as stretch
 from core.engine import Engine
 from core.engine.state import snapshot
-from core.engine.stretch import (BREAK_CALM, BREAK_INTAKE, BREAK_LAW, BREAK_LOOK, QUIET,
+from core.engine.stretch import (BREAK_HEALTH, BREAK_INTAKE, BREAK_LAW, BREAK_LOOK, QUIET,
                                  rows_of_samples, samples_of_rows)
 from core.messages import AttitudeSample, DepthSample, DvlSample, GyroSample
 from sim.faults import parse_faults
@@ -113,7 +113,7 @@ def assert_same_flight(name, seconds, faults=()):
 def test_quiet_ticks_fly_paper_calm_as_the_python_ticks(codes):
     n_quiet, n, _ = assert_same_flight("paper-calm", 20.0)
     assert n_quiet == codes[QUIET] and n_quiet > 0.8 * n   # most ticks of a calm run are quiet
-    assert codes[BREAK_CALM] > 0                             # the 4 Hz health check breaks it
+    assert codes[BREAK_HEALTH] > 0   # the 4 Hz health check: run in Python, the tick goes on
 
 
 def test_quiet_ticks_fly_paper_waves_current_and_waves_as_the_python_ticks(codes):

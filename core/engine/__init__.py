@@ -318,6 +318,12 @@ class Engine(ModeLadder, ControlLaws, Perception, LostWall, Evasion, Ident, Watc
         # a quiet tick of eqs. 7-8 on the estimate leaves its surge look to its law's
         # compiled call (ModeLadder._update_mode sets _look; ControlLaws._follow runs it)
         self._update_mode(t, est)
+        return self._tick_after_ladder(t, est, frames, beams, c0)
+
+    def _tick_after_ladder(self, t: float, est: Estimate, frames, beams, c0: float
+                           ) -> np.ndarray:
+        """The tick after its mode ladder: the thrust's judgement, the law
+        (:meth:`_tick_law`) and the rest. Returns tau (4,)."""
         # whether this tick's thrust is sent: judged once, before the law (which changes
         # neither the mode nor the arm), so that the law's compiled call can take the tick
         # into the tuning journal as it is sent (_follow; it then sets _journal_t NaN); judged

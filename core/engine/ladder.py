@@ -218,6 +218,12 @@ class ModeLadder:
         if t - self._health_t >= HEALTH_CHECK_S:
             self._health_t = t
             link_problem = self._link_problem(t)
+        self._ladder(t, est, link_problem)
+
+    def _ladder(self, t: float, est: Estimate, link_problem: str | None) -> None:
+        """:meth:`_update_mode` after its health check (``link_problem``: its finding, None
+        when none or when it was not due): the calm's checks and looks, or the walk. (Also
+        the engine's quiet tick broken at its health check: ``Engine.finish_tick``.)"""
         calm = self._calm
         if calm is not None:
             # the calm's checks (Calm): the key equal, before the deadline, the watches on

@@ -70,11 +70,12 @@ from core.fusion import (_AGE, _T, _CODE, _PSI, _R, _THETA, _PHI, _U, _V, _VAR_X
 from core.messages import AttitudeSample, DepthSample, DvlSample, GyroSample, slot_maker
 
 #: the stage codes of :func:`quiet_tick_nb` (0: the tick done quiet)
-QUIET, BREAK_INTAKE, BREAK_PROPAGATE, BREAK_CALM, BREAK_LOOK, BREAK_LAW = range(6)
+QUIET, BREAK_INTAKE, BREAK_PROPAGATE, BREAK_CALM, BREAK_LOOK, BREAK_LAW, BREAK_HEALTH = range(7)
 #: each code's stage, as ``Engine.finish_tick`` goes on from it
 STAGES = {BREAK_INTAKE: "intake (nothing done)", BREAK_PROPAGATE: "the estimate",
           BREAK_CALM: "the mode ladder", BREAK_LOOK: "the surge look's news",
-          BREAK_LAW: "after the law (saturation, a non-finite thrust)"}
+          BREAK_LAW: "after the law (saturation, a non-finite thrust)",
+          BREAK_HEALTH: "the health check due (the estimate made)"}
 
 #: the sample rows' columns (sim.sensors' layout)
 ROW_COLUMNS = 8
@@ -90,8 +91,10 @@ KIND_DVL, KIND_GYRO, KIND_ATT, KIND_DEPTH = 0.0, 1.0, 2.0, 3.0
  K_PSID, K_YDOTD, K_DT, K_THRUST_ON, K_GATE, K_RATE, K_LAST_T, K_N_DVL, K_N_GYRO, K_N_ATT,
  K_N_DEPTH, K_E_X, K_E_PSI, K_E_Z, K_E_YDOT, K_FLAGS, K_LOOK_CODE, K_TICKS, K_SYNCED, K_T,
  K_TAKEN_DVL, K_TAKEN_GYRO, K_TAKEN_ATT, K_TAKEN_DEPTH, K_TAU0, K_TAU1, K_TAU2, K_TAU3,
- K_LAW_TAU) = range(46)
-#: (K_LAW_TAU: 4 floats, a broken tick's law's thrust)
+ K_RESUME, K_LAW_TAU) = range(47)
+#: (K_RESUME: 1.0, the next call goes on with its tick from the ladder's calm, its intake and
+#: estimate done, its health check run in Python; K_LAW_TAU: 4 floats, a broken tick's law's
+#: thrust)
 K_SIZE = K_LAW_TAU + 4
 #: the loop-period ring's length (``_Stats.period``'s: its last ``n`` ticks)
 PERIOD_RING = 500
@@ -148,6 +151,10 @@ def quiet_tick_nb(ek, rows: np.ndarray, m: int, t: float, tau_out: np.ndarray,
         :data:`QUIET`, or the stage code the Python continues from (``Engine.finish_tick``).
     """
     st, ring, mbuf, mst, mk, work, law, seg, ke, last, per = ek
+    if ke[K_RESUME] != 0.0:   # (the tick goes on after its health check: Engine.finish_tick)
+        ke[K_RESUME] = 0.0
+        return _quiet_after_health(st, mbuf, mst, mk, work, law, seg, ke, per, t, tau_out,
+                                   rec_out)
     gate, rate = ke[K_GATE], ke[K_RATE]
     ke[K_T] = t
     # 1. the intake (core.engine.Engine.tick's loop over the samples; the estimator's rules)
@@ -186,9 +193,18 @@ def quiet_tick_nb(ek, rows: np.ndarray, m: int, t: float, tau_out: np.ndarray,
     # 2. the estimate (WallEstimator.propagate)
     if propagate_state(t, st, ring) != 0:
         return BREAK_PROPAGATE
-    # 3. the ladder's calm (ModeLadder._update_mode): no health check due, the deadline, the
-    # watches on their quiet side
-    if t - ke[K_HEALTH_T] >= ke[K_HEALTH_S] or not t < ke[K_UNTIL]:
+    # 3. the ladder (ModeLadder._update_mode): the health check (in Python) when it is due
+    if t - ke[K_HEALTH_T] >= ke[K_HEALTH_S]:
+        return BREAK_HEALTH
+    return _quiet_after_health(st, mbuf, mst, mk, work, law, seg, ke, per, t, tau_out, rec_out)
+
+
+@njit(cache=True)
+def _quiet_after_health(st, mbuf, mst, mk, work, law, seg, ke, per, t, tau_out, rec_out) -> int:
+    """:func:`quiet_tick_nb` after its intake, estimate and health check: the calm's
+    checks, the look and the law, the tick's end."""
+    # the calm (ModeLadder._ladder): the deadline, the watches on their quiet side
+    if not t < ke[K_UNTIL]:
         return BREAK_CALM
     if ke[K_CREDIBLE] >= 0.0 and credible_of(st[_CODE] == 0.0, st[_AGE],
                                              ke[K_LOST_TIMEOUT]) != (ke[K_CREDIBLE] != 0.0):
@@ -297,7 +313,6 @@ def stretch_enabled() -> bool:
 _perf_counter = time.perf_counter
 #: the saturation flags of a tick that clipped no axis (core.control.SATURATION_FLAGS[0])
 _UNSATURATED = SATURATION_FLAGS[0]
-_NAV_KEYS = ("dvl", "gyro", "depth")
 
 
 class Stretch:
@@ -310,6 +325,8 @@ class Stretch:
     _kit: tuple | None = None
     _kit_c0 = 0.0
     _kit_calm = None
+    #: the kit's own arrays (its figures, the last rows, the periods), made once an engine
+    _kit_arrays: tuple | None = None
 
     def stretch_kit(self) -> tuple | None:
         """The kit for :func:`quiet_tick_nb` from the engine as its last tick left it, or
@@ -319,10 +336,16 @@ class Stretch:
         journal's segment) and its own figures; it is the stretch's until
         :meth:`end_stretch` (or :meth:`finish_tick`, or any Python tick: make a new one)."""
         on = self.stretch_on
-        if not (stretch_enabled() if on is None else on):
-            return None
+        if on is None:   # (the environment's switch, read once an engine)
+            on = self.stretch_on = stretch_enabled()
         calm = self._calm
-        if (calm is None or self.recorder is not None or self._last_tick_t is None
+        kit = self._kit
+        if kit is not None:
+            if on and calm is self._kit_calm and self.recorder is None:
+                return kit   # (no Python tick since it was made, nor a command)
+            self.end_stretch()
+            self._kit = None
+        if (not on or calm is None or self.recorder is not None or self._last_tick_t is None
                 or not (self.calm_ticks and self.steady_ticks)):
             return None
         ms = self.mode_state
@@ -340,8 +363,8 @@ class Stretch:
                 or self.saturated is not _UNSATURATED or not self._thrust_is_on()):
             return None
         fu, nav_t = self.fusion, self._nav_t
-        if fu._depth_refused_since is not None or len(nav_t) != 3 or any(
-                k not in nav_t for k in _NAV_KEYS):
+        if (fu._depth_refused_since is not None or len(nav_t) != 3 or "dvl" not in nav_t
+                or "gyro" not in nav_t or "depth" not in nav_t):
             return None
         if calm.nav_n >= 0 and calm.nav_n != len(nav_t):
             return None
@@ -352,7 +375,12 @@ class Stretch:
                 or tj.step.get("state") == "holding"):
             return None
         mon = self.surge_monitor
-        ke = np.zeros(K_SIZE)
+        arrays = self._kit_arrays
+        if arrays is None:
+            arrays = self._kit_arrays = (np.zeros(K_SIZE), np.zeros((4, ROW_COLUMNS)),
+                                         np.zeros(PERIOD_RING))
+        ke = arrays[0]
+        ke[:] = 0.0
         ke[K_UNTIL], ke[K_NEAR_MIN], ke[K_NEAR_MAX] = calm.until, calm.near_min, calm.near_max
         ke[K_CREDIBLE] = -1.0 if calm.credible is None else (1.0 if calm.credible else 0.0)
         ke[K_LOST_TIMEOUT] = self.config.lost_wall_timeout_s
@@ -368,19 +396,21 @@ class Stretch:
         ke[K_LAST_T] = self._last_tick_t
         ke[K_TAU0:K_TAU3 + 1] = self.tau
         kit = (fu._st, fu._ring, mon._buf, mon._st, mon._k, f._work, f._law_k()[4], ls[2], ke,
-               np.zeros((4, ROW_COLUMNS)), np.zeros(PERIOD_RING))
+               arrays[1], arrays[2])
         self._kit, self._kit_c0, self._kit_calm = kit, _perf_counter(), calm
         return kit
 
     def stretch_bound(self, t: float) -> int:
         """How many ticks from ``t`` (s, the next tick's time) on the stretch may run before
-        an engine event known now: the next health check (``HEALTH_CHECK_S``), the calm's
-        deadline. (A data event, a watch failing, breaks a tick instead; the compiled tick
-        checks these two itself too, so the bound is where a driver stops, not a guard.)"""
+        an engine event known now: the calm's deadline (0: no calm). A data event, a watch
+        failing, breaks a tick instead, and so does the 4 Hz health check
+        (:data:`BREAK_HEALTH`: :meth:`finish_tick` runs it and goes on compiled; the link's
+        health must then be up to date with the stretch's rows). The compiled tick checks the
+        deadline itself too: the bound is where a driver may stop, not a guard."""
         calm = self._calm
         if calm is None:
             return 0
-        end = min(self._health_t + HEALTH_CHECK_S, calm.until)
+        end = calm.until
         dt = self.config.period_s
         n = (end - t) / dt
         return max(0, int(math.ceil(n)) - 1) if math.isfinite(n) else 1 << 30
@@ -396,35 +426,39 @@ class Stretch:
         kit = self._kit
         if kit is None:
             return
-        ke, last, per = kit[8], kit[9], kit[10]
+        ke_a, last = kit[8], kit[9]
+        ke = ke_a.tolist()
         fu = self.fusion
         # the intake's objects (also of a broken tick's intake: its stage goes on from them)
-        if ke[K_TAKEN_DVL]:
-            r = last[0].tolist()
-            fu._dvl_s = _dvl_sample(r[1], r[2], r[3], r[4], True, r[5])
         if ke[K_TAKEN_GYRO]:
             r = last[1].tolist()
             fu._gyro_s = _gyro_sample(r[1], r[2], True)
+        if ke[K_TAKEN_DVL]:
+            r = last[0].tolist()
+            fu._dvl_s = _dvl_sample(r[1], r[2], r[3], r[4], True, r[5])
         if ke[K_TAKEN_ATT]:
             r = last[2].tolist()
             fu._att_s = _attitude_sample(r[1], r[2], r[3], r[4])
         if ke[K_TAKEN_DEPTH]:
             r = last[3].tolist()
             fu._depth_s = _depth_sample(r[1], r[2])
-        ke[K_TAKEN_DVL:K_TAKEN_DEPTH + 1] = 0.0
+        ke_a[K_TAKEN_DVL:K_TAKEN_DEPTH + 1] = 0.0
         nav_t = self._nav_t
-        nav_t["dvl"], nav_t["gyro"], nav_t["depth"] = ke[K_NAV_DVL:K_NAV_DEPTH + 1].tolist()
-        ticks, synced = int(ke[K_TICKS]), int(ke[K_SYNCED])
-        n = ticks - synced
+        nav_t["dvl"], nav_t["gyro"], nav_t["depth"] = ke[K_NAV_DVL], ke[K_NAV_GYRO], ke[K_NAV_DEPTH]
+        ticks = int(ke[K_TICKS])
+        n = ticks - int(ke[K_SYNCED])
         if n <= 0:
             return
-        ke[K_SYNCED] = ticks
+        ke_a[K_SYNCED] = ticks
         now = _perf_counter()
         stats = self.stats
         c_tick = (now - self._kit_c0) / n
         self._kit_c0 = now
-        k = min(n, PERIOD_RING)
-        stats.period.extend(per[(ticks - k + i) % PERIOD_RING] for i in range(k))
+        # the loop periods of the n ticks, in order, from the kit's ring
+        k = min(n, PERIOD_RING, stats.period.maxlen or PERIOD_RING)
+        a, b = (ticks - k) % PERIOD_RING, ticks % PERIOD_RING
+        per = kit[10]
+        stats.period.extend(per[a:b].tolist() if a < b else per[a:].tolist() + per[:b].tolist())
         stats.compute.extend([c_tick] * min(n, stats.compute.maxlen or n))
         if c_tick > stats.period_s:
             stats.overruns += n
@@ -433,7 +467,7 @@ class Stretch:
             stats.wall_period.extend([(sent - self.sent_monotonic) / n]
                                      * min(n, stats.wall_period.maxlen or n))
         self.sent_monotonic = sent
-        t = float(ke[K_LAST_T])
+        t = ke[K_LAST_T]
         self.t = self._last_tick_t = t
         self._tick_samples = (int(ke[K_N_DVL]), int(ke[K_N_GYRO]), int(ke[K_N_ATT]),
                               int(ke[K_N_DEPTH]), 0)
@@ -441,9 +475,8 @@ class Stretch:
             self.estimate = fu._estimate()
         self.tau = np.array(ke[K_TAU0:K_TAU3 + 1])
         f = self.follower
-        e_x, e_psi, e_z, e_ydot = ke[K_E_X:K_E_YDOT + 1].tolist()
-        self.errors = {"e_x": e_x, "e_psi_deg": math.degrees(e_psi), "e_z": e_z,
-                       "e_ydot": e_ydot}
+        self.errors = {"e_x": ke[K_E_X], "e_psi_deg": math.degrees(ke[K_E_PSI]),
+                       "e_z": ke[K_E_Z], "e_ydot": ke[K_E_YDOT]}
         self.tau_raw, self.saturated, self.tau_i = f._tau_raw, _UNSATURATED, f._f_I
         self.ydot_d_in_force = f.setpoint.ydot_d
         self.tuning._seg.t_last = t
@@ -457,20 +490,49 @@ class Stretch:
         if kit is None:
             raise RuntimeError("finish_tick: no stretch under way (stretch_kit made none)")
         self.end_stretch()
-        self._kit = None
         ke = kit[8]
         t = float(ke[K_T])
         c0 = _perf_counter()
+        fu = self.fusion
+        link_problem = None
+        if code == BREAK_HEALTH:   # ModeLadder._update_mode's health check, in Python
+            self.t = t   # (its alerts stamped with the tick's time)
+            self._health_t = t
+            link_problem = self._link_problem(t)
+            ke[K_HEALTH_T] = t
+            if link_problem is None:   # the tick goes on compiled from the calm
+                ke[K_RESUME] = 1.0
+                tau = np.empty(4)
+                code = quiet_tick_nb(kit, rows, m, t, tau, np.empty(9))
+                if code == QUIET:   # (the kit stays the stretch's)
+                    self.end_stretch()
+                    try:
+                        self.link.send_tau(self.tau)
+                    except Exception as exc:
+                        self._link_error(f"send_tau failed: {exc}")
+                    return self.tau
+                self.end_stretch()   # (the tick's look or law may have run: go on from there)
+        self._kit = None
         self._tick_clock(t)
+        if code == BREAK_HEALTH:   # a link problem: the ladder walks on it
+            self._tick_samples = (int(ke[K_N_DVL]), int(ke[K_N_GYRO]), int(ke[K_N_ATT]),
+                                  int(ke[K_N_DEPTH]), 0)
+            est = self.estimate = fu._estimate()
+            self._look = None
+            self._ladder(t, est, link_problem)
+            return self._tick_after_ladder(t, est, (), (), c0)
         if code == BREAK_INTAKE:
             return self._tick_from(t, samples_of_rows(rows, m), c0)
         self._tick_samples = (int(ke[K_N_DVL]), int(ke[K_N_GYRO]), int(ke[K_N_ATT]),
                               int(ke[K_N_DEPTH]), 0)
-        fu = self.fusion
         est = fu.propagate(t) if code == BREAK_PROPAGATE else fu._estimate()
         self.estimate = est
-        if code == BREAK_PROPAGATE or code == BREAK_CALM:
+        if code == BREAK_PROPAGATE:
             return self._tick_after_intake(t, est, (), (), c0)
+        if code == BREAK_CALM:   # (after the health check, if it was due: run above)
+            self._look = None
+            self._ladder(t, est, None)
+            return self._tick_after_ladder(t, est, (), (), c0)
         # within _follow (the calm held, its look left to the law; the thrust on: the kit's)
         self._journal_t, self._thrust_on = t, True
         if code == BREAK_LOOK:
@@ -499,12 +561,7 @@ class Stretch:
             t = float(link.now())
         except Exception:
             t = self.t
-        kit = self._kit
-        if kit is not None and self._calm is not self._kit_calm:   # (a command between ticks)
-            self.end_stretch()
-            kit = self._kit = None
-        if kit is None:
-            kit = self.stretch_kit()
+        kit = self.stretch_kit()   # (the stretch's own while no Python tick nor command came)
         if kit is None:
             self._tick_clock(t)
             self._tick_from(t, samples_of_rows(rows, m), c0)
@@ -513,7 +570,7 @@ class Stretch:
         code = quiet_tick_nb(kit, rows, m, t, tau, np.empty(9))
         if code:
             self.finish_tick(code, rows, m)
-            return False
+            return self._kit is not None   # (kept: the tick went on compiled after its health check)
         self.end_stretch()
         try:
             link.send_tau(self.tau)
