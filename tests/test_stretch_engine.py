@@ -19,6 +19,7 @@ import pytest
 import core.engine.stretch as stretch
 from core.engine import Engine
 from core.engine.state import snapshot
+from core.fusion import _HEAD, _N
 from core.engine.stretch import (BREAK_HEALTH, BREAK_INTAKE, BREAK_LAW, BREAK_LOOK, QUIET,
                                  rows_of_samples, samples_of_rows)
 from core.messages import AttitudeSample, DepthSample, DvlSample, GyroSample
@@ -54,8 +55,9 @@ def _untimed(v):
     return v
 
 
-def fly(name: str, seconds: float, quiet: bool, faults=(), seed: int = 3):
-    """Fly ``name`` for ``seconds``; returns (each tick's record, the end state, ticks quiet)."""
+def fly(name: str, seconds: float, quiet: bool, faults=(), seed: int = 3, at=None):
+    """Fly ``name`` for ``seconds`` (``at``: tick index -> a callable of the engine, run before
+    that tick); returns (each tick's record, the end state, ticks quiet, the engine)."""
     sc = load_scenario(name)
     if faults:
         sc = dataclasses.replace(sc, faults=parse_faults(list(faults), seconds))
@@ -65,7 +67,9 @@ def fly(name: str, seconds: float, quiet: bool, faults=(), seed: int = 3):
     assert eng.command({"op": "arm"})["ok"]
     period = cfg.period_s
     records, n_quiet, rows = [], 0, np.zeros((16, 8))
-    for _ in range(int(round(seconds / period))):
+    for k in range(int(round(seconds / period))):
+        if at and k in at:
+            at[k](eng)
         link.advance(period)
         if quiet:
             samples = link.poll()
@@ -99,9 +103,9 @@ def codes(monkeypatch):
     return seen
 
 
-def assert_same_flight(name, seconds, faults=()):
-    ref, ref_state, _, _ = fly(name, seconds, False, faults)
-    got, got_state, n_quiet, eng = fly(name, seconds, True, faults)
+def assert_same_flight(name, seconds, faults=(), at=None):
+    ref, ref_state, _, _ = fly(name, seconds, False, faults, at=at)
+    got, got_state, n_quiet, eng = fly(name, seconds, True, faults, at=at)
     for i, (a, b) in enumerate(zip(ref, got)):
         assert a == b, f"tick {i} (t = {a[0]:.2f} s) differs"
     assert len(ref) == len(got)
@@ -156,3 +160,26 @@ def test_rows_give_back_the_samples_they_were_made_of():
                                                        float("nan"), False, float("nan"))]))[0]
     assert lost.valid is False and lost.t == 2.0
     assert rows_of_samples([GyroSample(1.0, 0.0, False)]) is None   # a row cannot say invalid
+
+
+def test_commands_between_quiet_ticks_end_the_stretch_the_same(codes):
+    # a setpoint change and a step test between ticks (the step's hold: no stretch while it
+    # holds, the journal watching it tick by tick), the same tick by tick
+    at = {300: lambda e: e.command({"op": "set", "key": "x_d", "value": 2.8}),
+          500: lambda e: e.command({"op": "step", "key": "x_d", "size": 0.2, "hold_s": 2.0})}
+    n_quiet, n, eng = assert_same_flight("paper-waves", 16.0, at=at)
+    assert eng.follower.setpoint.x_d == pytest.approx(2.8)
+    assert len(eng.tuning.segments) >= 2 and n_quiet > 0.5 * n
+
+
+def test_a_full_history_ring_breaks_to_python_which_grows_it(codes):
+    # the estimator's history ring cut to the rows it holds in both flights before the same
+    # ticks: a quiet tick that finds it full leaves the estimate to Python's propagate
+    def cut(e):
+        fu = e.fusion
+        h, n = int(fu._st[_HEAD]), int(fu._st[_N])
+        fu._ring = np.ascontiguousarray(fu._ring[h:h + n])
+        fu._st[_HEAD] = 0.0
+    at = {201: cut, 233: cut, 264: cut}
+    assert_same_flight("paper-calm", 6.0, at=at)
+    assert codes[stretch.BREAK_PROPAGATE] >= 1

@@ -369,7 +369,11 @@ def component(engine: Any, path: str) -> Any:
 
 
 def snapshot(engine: Any) -> EngineState:
-    """The engine's whole state now (between two ticks)."""
+    """The engine's whole state now (between two ticks; a quiet stretch under way made into
+    its objects first: ``Engine.end_stretch``, core.engine.stretch)."""
+    end = getattr(engine, "end_stretch", None)
+    if end is not None:
+        end()
     parts = {"engine": encode({k: getattr(engine, k) for k in ENGINE_STATE})}
     for path in COMPONENTS:
         parts[path] = encode(component(engine, path).state())
@@ -392,6 +396,8 @@ def restore(engine: Any, state: EngineState) -> None:
                 s for s in (f"missing {', '.join(missing)}" if missing else "",
                             f"unknown {', '.join(extra)}" if extra else "") if s))
         decoded[path] = values
+    if getattr(engine, "_kit", None) is not None:   # (a stretch's kit: of the state replaced)
+        engine._kit = None
     for k, v in decoded.pop("engine").items():
         setattr(engine, k, v)
     for path, values in decoded.items():

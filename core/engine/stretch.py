@@ -342,7 +342,14 @@ class Stretch:
         kit = self._kit
         if kit is not None:
             if on and calm is self._kit_calm and self.recorder is None:
-                return kit   # (no Python tick since it was made, nor a command)
+                # (no Python tick since it was made, nor a command: the same calm) and the
+                # same arrays (none replaced between ticks: a restore, a test's hand)
+                fu, mon, f = self.fusion, self.surge_monitor, self.follower
+                seg = self.tuning._seg
+                if (kit[1] is fu._ring and kit[0] is fu._st and kit[2] is mon._buf
+                        and kit[3] is mon._st and kit[4] is mon._k and kit[5] is f._work
+                        and kit[6] is f._k[4] and seg is not None and kit[7] is seg.stats):
+                    return kit
             self.end_stretch()
             self._kit = None
         if (not on or calm is None or self.recorder is not None or self._last_tick_t is None
