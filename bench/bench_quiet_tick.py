@@ -32,7 +32,10 @@ from sim.scenario import build, load_scenario
 _cpu = time.thread_time
 
 
-@njit(cache=True)
+#: not cached: numba's cache of a function is keyed on its own file only, so a cached loop
+#: would keep running the quiet_tick_nb of the day it was compiled after core/engine/stretch.py
+#: changed (a compiled driver loop calling another file's kernels has the same trap)
+@njit(cache=False)
 def run_stretch(ek, rows, ms, ts, taus, recs) -> tuple:
     """Quiet ticks ``i = 0 ...`` from ``rows[i, :ms[i]]`` at ``ts[i]`` until one breaks:
     returns (the ticks done quiet, the breaking tick's code or 0)."""

@@ -55,13 +55,14 @@ def _untimed(v):
     return v
 
 
-def fly(name: str, seconds: float, quiet: bool, faults=(), seed: int = 3, at=None):
+def fly(name: str, seconds: float, quiet: bool, faults=(), seed: int = 3, at=None,
+        fidelity: str = "fix"):
     """Fly ``name`` for ``seconds`` (``at``: tick index -> a callable of the engine, run before
     that tick); returns (each tick's record, the end state, ticks quiet, the engine)."""
     sc = load_scenario(name)
     if faults:
         sc = dataclasses.replace(sc, faults=parse_faults(list(faults), seconds))
-    _, link, cfg = build(sc, seed, "fix")
+    _, link, cfg = build(sc, seed, fidelity)
     polled = Polled(link)
     eng = Engine(polled, cfg)
     assert eng.command({"op": "arm"})["ok"]
@@ -103,9 +104,9 @@ def codes(monkeypatch):
     return seen
 
 
-def assert_same_flight(name, seconds, faults=(), at=None):
-    ref, ref_state, _, _ = fly(name, seconds, False, faults, at=at)
-    got, got_state, n_quiet, eng = fly(name, seconds, True, faults, at=at)
+def assert_same_flight(name, seconds, faults=(), at=None, fidelity="fix"):
+    ref, ref_state, _, _ = fly(name, seconds, False, faults, at=at, fidelity=fidelity)
+    got, got_state, n_quiet, eng = fly(name, seconds, True, faults, at=at, fidelity=fidelity)
     for i, (a, b) in enumerate(zip(ref, got)):
         assert a == b, f"tick {i} (t = {a[0]:.2f} s) differs"
     assert len(ref) == len(got)
@@ -142,6 +143,13 @@ def test_depth_spikes_and_dvl_loss_break_to_python_with_the_same_result(codes):
     _, _, eng = assert_same_flight("paper-waves", 16.0, faults)
     assert codes[BREAK_INTAKE] >= 1          # a refused depth: the Python intake alerts
     assert eng.fusion.depth_refused >= 1
+
+
+def test_quiet_ticks_fly_the_same_between_imaged_frames():
+    # image fidelity: each frame rendered and detected on its Python tick, the ticks between
+    # quiet
+    n_quiet, n, _ = assert_same_flight("paper-calm", 5.0, fidelity="image")
+    assert n_quiet > 0.6 * n
 
 
 def test_switched_off_every_tick_goes_the_python_way(monkeypatch, codes):

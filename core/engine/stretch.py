@@ -85,11 +85,13 @@ KIND_DVL, KIND_GYRO, KIND_ATT, KIND_DEPTH = 0.0, 1.0, 2.0, 3.0
 # last sample times, the health check's, the surge look's, the setpoint and period, the
 # thrust's judgement, the depth gate's figures; then what the completed ticks leave (the last
 # tick's time, its samples by kind, errors, saturation flags and the thrust it sent) and the
-# broken tick's look code, the ticks completed and those already made into objects
+# broken tick's look code, the ticks completed, the calls that took an intake (each kind's
+# K_TAKEN_* the number of the last call that took a sample of it: end_stretch makes the
+# objects of those taken since it last did)
 (K_UNTIL, K_NEAR_MIN, K_NEAR_MAX, K_CREDIBLE, K_LOST_TIMEOUT, K_NAV_ON, K_NAV_FROM, K_NAV_LIMIT,
  K_NAV_DVL, K_NAV_GYRO, K_NAV_DEPTH, K_HEALTH_T, K_HEALTH_S, K_DVL_FRESH, K_LEVER_X, K_XD, K_ZD,
  K_PSID, K_YDOTD, K_DT, K_THRUST_ON, K_GATE, K_RATE, K_LAST_T, K_N_DVL, K_N_GYRO, K_N_ATT,
- K_N_DEPTH, K_E_X, K_E_PSI, K_E_Z, K_E_YDOT, K_FLAGS, K_LOOK_CODE, K_TICKS, K_SYNCED, K_T,
+ K_N_DEPTH, K_E_X, K_E_PSI, K_E_Z, K_E_YDOT, K_FLAGS, K_LOOK_CODE, K_TICKS, K_CALLS, K_T,
  K_TAKEN_DVL, K_TAKEN_GYRO, K_TAKEN_ATT, K_TAKEN_DEPTH, K_TAU0, K_TAU1, K_TAU2, K_TAU3,
  K_RESUME, K_LAW_TAU) = range(47)
 #: (K_RESUME: 1.0, the next call goes on with its tick from the ladder's calm, its intake and
@@ -161,32 +163,34 @@ def quiet_tick_nb(ek, rows: np.ndarray, m: int, t: float, tau_out: np.ndarray,
     if not _prescan(rows, m, st, gate, rate):
         return BREAK_INTAKE
     n_dvl = n_gyro = n_att = n_depth = 0
+    call = ke[K_CALLS] + 1.0
+    ke[K_CALLS] = call
     for j in range(m):
         kind = rows[j, 0]
         ts = rows[j, 1]
         if kind == KIND_GYRO:
             if intake_gyro(st, ts, rows[j, 2], True):
                 last[1, :] = rows[j, :]
-                ke[K_TAKEN_GYRO] = 1.0
+                ke[K_TAKEN_GYRO] = call
             n_gyro += 1
             ke[K_NAV_GYRO] = ts   # (a gyro row is valid)
         elif kind == KIND_ATT:
             if intake_attitude(st, ts, rows[j, 2], rows[j, 3]):
                 last[2, :] = rows[j, :]
-                ke[K_TAKEN_ATT] = 1.0
+                ke[K_TAKEN_ATT] = call
             n_att += 1
         elif kind == KIND_DVL:
             valid = rows[j, 6] != 0.0
             if intake_dvl(st, ts, rows[j, 2], rows[j, 3], rows[j, 4], valid):
                 last[0, :] = rows[j, :]
-                ke[K_TAKEN_DVL] = 1.0
+                ke[K_TAKEN_DVL] = call
             n_dvl += 1
             if valid:
                 ke[K_NAV_DVL] = ts
         else:
             depth_gate(st, ts, rows[j, 2], gate, rate)   # (in the gate: the prescan's verdict)
             last[3, :] = rows[j, :]
-            ke[K_TAKEN_DEPTH] = 1.0
+            ke[K_TAKEN_DEPTH] = call
             n_depth += 1
             ke[K_NAV_DEPTH] = ts
     ke[K_N_DVL], ke[K_N_GYRO], ke[K_N_ATT], ke[K_N_DEPTH] = n_dvl, n_gyro, n_att, n_depth
@@ -325,6 +329,9 @@ class Stretch:
     _kit: tuple | None = None
     _kit_c0 = 0.0
     _kit_calm = None
+    #: the kit's calls and ticks already made into objects (end_stretch)
+    _kit_seen = 0.0
+    _kit_synced = 0
     #: the kit's own arrays (its figures, the last rows, the periods), made once an engine
     _kit_arrays: tuple | None = None
 
@@ -405,6 +412,7 @@ class Stretch:
         kit = (fu._st, fu._ring, mon._buf, mon._st, mon._k, f._work, f._law_k()[4], ls[2], ke,
                arrays[1], arrays[2])
         self._kit, self._kit_c0, self._kit_calm = kit, _perf_counter(), calm
+        self._kit_seen, self._kit_synced = 0.0, 0
         return kit
 
     def stretch_bound(self, t: float) -> int:
@@ -433,30 +441,33 @@ class Stretch:
         kit = self._kit
         if kit is None:
             return
-        ke_a, last = kit[8], kit[9]
-        ke = ke_a.tolist()
+        ke = kit[8].tolist()
         fu = self.fusion
         # the intake's objects (also of a broken tick's intake: its stage goes on from them)
-        if ke[K_TAKEN_GYRO]:
-            r = last[1].tolist()
-            fu._gyro_s = _gyro_sample(r[1], r[2], True)
-        if ke[K_TAKEN_DVL]:
-            r = last[0].tolist()
-            fu._dvl_s = _dvl_sample(r[1], r[2], r[3], r[4], True, r[5])
-        if ke[K_TAKEN_ATT]:
-            r = last[2].tolist()
-            fu._att_s = _attitude_sample(r[1], r[2], r[3], r[4])
-        if ke[K_TAKEN_DEPTH]:
-            r = last[3].tolist()
-            fu._depth_s = _depth_sample(r[1], r[2])
-        ke_a[K_TAKEN_DVL:K_TAKEN_DEPTH + 1] = 0.0
-        nav_t = self._nav_t
-        nav_t["dvl"], nav_t["gyro"], nav_t["depth"] = ke[K_NAV_DVL], ke[K_NAV_GYRO], ke[K_NAV_DEPTH]
+        seen = self._kit_seen
+        if ke[K_CALLS] > seen:
+            self._kit_seen = ke[K_CALLS]
+            last = kit[9].tolist()
+            if ke[K_TAKEN_GYRO] > seen:
+                r = last[1]
+                fu._gyro_s = _gyro_sample(r[1], r[2], True)
+            if ke[K_TAKEN_DVL] > seen:
+                r = last[0]
+                fu._dvl_s = _dvl_sample(r[1], r[2], r[3], r[4], True, r[5])
+            if ke[K_TAKEN_ATT] > seen:
+                r = last[2]
+                fu._att_s = _attitude_sample(r[1], r[2], r[3], r[4])
+            if ke[K_TAKEN_DEPTH] > seen:
+                r = last[3]
+                fu._depth_s = _depth_sample(r[1], r[2])
+            nav_t = self._nav_t
+            nav_t["dvl"], nav_t["gyro"], nav_t["depth"] = (ke[K_NAV_DVL], ke[K_NAV_GYRO],
+                                                           ke[K_NAV_DEPTH])
         ticks = int(ke[K_TICKS])
-        n = ticks - int(ke[K_SYNCED])
+        n = ticks - self._kit_synced
         if n <= 0:
             return
-        ke_a[K_SYNCED] = ticks
+        self._kit_synced = ticks
         now = _perf_counter()
         stats = self.stats
         c_tick = (now - self._kit_c0) / n
@@ -480,7 +491,7 @@ class Stretch:
                               int(ke[K_N_DEPTH]), 0)
         if fu._st[_T] == t:   # (the last propagate was the last completed tick's)
             self.estimate = fu._estimate()
-        self.tau = np.array(ke[K_TAU0:K_TAU3 + 1])
+        self.tau = kit[8][K_TAU0:K_TAU3 + 1].copy()
         f = self.follower
         self.errors = {"e_x": ke[K_E_X], "e_psi_deg": math.degrees(ke[K_E_PSI]),
                        "e_z": ke[K_E_Z], "e_ydot": ke[K_E_YDOT]}
@@ -496,13 +507,14 @@ class Stretch:
         kit = self._kit
         if kit is None:
             raise RuntimeError("finish_tick: no stretch under way (stretch_kit made none)")
-        self.end_stretch()
         ke = kit[8]
         t = float(ke[K_T])
         c0 = _perf_counter()
         fu = self.fusion
         link_problem = None
-        if code == BREAK_HEALTH:   # ModeLadder._update_mode's health check, in Python
+        if code != BREAK_HEALTH:
+            self.end_stretch()
+        else:   # ModeLadder._update_mode's health check, in Python (it reads no intake object)
             self.t = t   # (its alerts stamped with the tick's time)
             self._health_t = t
             link_problem = self._link_problem(t)
@@ -518,7 +530,7 @@ class Stretch:
                     except Exception as exc:
                         self._link_error(f"send_tau failed: {exc}")
                     return self.tau
-                self.end_stretch()   # (the tick's look or law may have run: go on from there)
+            self.end_stretch()   # (the tick's look or law may have run: go on from there)
         self._kit = None
         self._tick_clock(t)
         if code == BREAK_HEALTH:   # a link problem: the ladder walks on it
