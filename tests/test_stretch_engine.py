@@ -117,7 +117,9 @@ def assert_same_flight(name, seconds, faults=(), at=None, fidelity="fix"):
 
 def test_quiet_ticks_fly_paper_calm_as_the_python_ticks(codes):
     n_quiet, n, _ = assert_same_flight("paper-calm", 20.0)
-    assert n_quiet == codes[QUIET] and n_quiet > 0.8 * n   # most ticks of a calm run are quiet
+    # most ticks of a calm run are quiet (the counted calls: those, and the kernel's one probe
+    # a process: stretch.check_kernel)
+    assert codes[QUIET] - n_quiet in (0, 1) and n_quiet > 0.8 * n
     assert codes[BREAK_HEALTH] > 0   # the 4 Hz health check: run in Python, the tick goes on
 
 
@@ -191,3 +193,18 @@ def test_a_full_history_ring_breaks_to_python_which_grows_it(codes):
     at = {201: cut, 233: cut, 264: cut}
     assert_same_flight("paper-calm", 6.0, at=at)
     assert codes[stretch.BREAK_PROPAGATE] >= 1
+
+
+def test_the_compiled_tick_stamps_todays_sources_and_its_probe_changes_nothing():
+    # every call stamps the kit with the CRC of the sources it was compiled from (a stale
+    # numba cache, keyed on its own file only, would stamp another's); the probe that
+    # checks it once a process changes nothing of the engine
+    _, _, n_quiet, eng = fly("paper-calm", 3.0, True)
+    assert n_quiet > 0 and stretch.kernel_current(eng._kit_arrays[0])
+    eng.end_stretch()
+    kit = eng.stretch_kit()
+    assert kit is not None
+    before = {k: _untimed(v) for k, v in snapshot(eng).parts.items()}
+    stretch.check_kernel(kit)
+    assert stretch.kernel_current(kit[8])
+    assert {k: _untimed(v) for k, v in snapshot(eng).parts.items()} == before
