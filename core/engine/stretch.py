@@ -34,9 +34,13 @@ What breaks a stretch (the tick goes to Python at that stage, :data:`STAGES`):
   gate refuses or that is not a number (the Python path alerts, counts, may take a jump);
 - :data:`BREAK_PROPAGATE` (the intake done): the estimator's history ring full, or a time
   before its last tick (the Python propagate grows it / restamps);
-- :data:`BREAK_CALM` (the estimate made): the health check due (``HEALTH_CHECK_S``), the
-  calm's deadline, a watch failing, the DVL's velocity not fresh or the estimate's velocity
-  not finite (the ladder then runs the look or walks, in Python);
+- :data:`BREAK_HEALTH` (the estimate made): the 4 Hz health check due (``HEALTH_CHECK_S``):
+  ``Engine.finish_tick`` runs it in Python (``Watchdog._link_problem``: the link's health,
+  which must be up to date with the stretch's rows) and, with no problem, the tick goes on
+  compiled from the calm (``K_RESUME``) and the stretch with it (the kit kept);
+- :data:`BREAK_CALM` (the estimate made, the health check run if due): the calm's deadline,
+  a watch failing, the DVL's velocity not fresh or the estimate's velocity not finite (the
+  ladder then runs the look or walks, in Python);
 - :data:`BREAK_LOOK` (the surge monitor's step run, or left to its update): news from it;
 - :data:`BREAK_LAW` (the law and the journal's tick run): an axis saturated (the
   saturation alert's timer) or a thrust that is not finite (the alarm).
@@ -47,6 +51,14 @@ the calm built and its key (``CALM_KEY``) the engine's (only events change it), 
 devices heard, no recorder, no link report, no sonar beams, no open saturation, no refusal
 run of the depth gate, the journal's segment the law's (no step test holding, no command
 pending).
+
+A kit stays the stretch's across calls (and ``stretch_kit`` returns it again) until a Python
+tick, a command (the calm dropped), another array in the engine (a ring grown, a restore) or
+a break ``finish_tick`` does not go on from. The driver: ``ek = engine.stretch_kit()``; per tick
+``code = quiet_tick_nb(ek, rows, m, t, tau, rec)`` (from a compiled loop), the command sent by
+the driver when 0; at the stretch's end ``engine.end_stretch()``; on a code, the link's
+health brought up to date, then ``engine.finish_tick(code, rows, m)`` (it sends the tick's
+thrust through the link, and leaves the engine's objects made).
 
 Timing figures: the ``compute`` entries of a stretch's ticks are the stretch's wall time over
 its ticks (each tick the mean), its ``wall_period`` entries likewise (timing fields only).
