@@ -24,7 +24,8 @@ from core.engine.stretch import (BREAK_HEALTH, BREAK_INTAKE, BREAK_LAW, BREAK_LO
                                  rows_of_samples, samples_of_rows)
 from core.messages import AttitudeSample, DepthSample, DvlSample, GyroSample
 from sim.faults import parse_faults
-from sim.scenario import build, load_scenario
+from core.modes import TOO_NEAR, WALL_END as WALL_END_MODE
+from sim.scenario import WALL_END, build, load_scenario, parse_scenario
 
 
 class Polled:
@@ -55,11 +56,12 @@ def _untimed(v):
     return v
 
 
-def fly(name: str, seconds: float, quiet: bool, faults=(), seed: int = 3, at=None,
+def fly(name, seconds: float, quiet: bool, faults=(), seed: int = 3, at=None,
         fidelity: str = "fix"):
-    """Fly ``name`` for ``seconds`` (``at``: tick index -> a callable of the engine, run before
-    that tick); returns (each tick's record, the end state, ticks quiet, the engine)."""
-    sc = load_scenario(name)
+    """Fly ``name`` (a scenario's name, or a Scenario) for ``seconds`` (``at``: tick index ->
+    a callable of the engine, run before that tick); returns (each tick's record, the end
+    state, ticks quiet, the engine; its ``quiet_modes``: the quiet ticks by mode)."""
+    sc = load_scenario(name) if isinstance(name, str) else name
     if faults:
         sc = dataclasses.replace(sc, faults=parse_faults(list(faults), seconds))
     _, link, cfg = build(sc, seed, fidelity)
@@ -67,7 +69,7 @@ def fly(name: str, seconds: float, quiet: bool, faults=(), seed: int = 3, at=Non
     eng = Engine(polled, cfg)
     assert eng.command({"op": "arm"})["ok"]
     period = cfg.period_s
-    records, n_quiet, rows = [], 0, np.zeros((16, 8))
+    records, n_quiet, rows, quiet_modes = [], 0, np.zeros((16, 8)), Counter()
     for k in range(int(round(seconds / period))):
         if at and k in at:
             at[k](eng)
@@ -80,12 +82,16 @@ def fly(name: str, seconds: float, quiet: bool, faults=(), seed: int = 3, at=Non
                 eng.tick()
             else:
                 rows = got[0]
-                n_quiet += eng.quiet_tick(rows, got[1])
+                mode = eng.mode
+                if eng.quiet_tick(rows, got[1]):
+                    n_quiet += 1
+                    quiet_modes[mode] += 1
         else:
             eng.tick()
         records.append((eng.t, eng.tau.tolist(), eng.mode, eng.mode_reason, repr(eng.estimate),
                         repr(eng.errors), eng.ydot_d_in_force, eng._tick_samples))
     state = snapshot(eng)
+    eng.quiet_modes = quiet_modes
     return records, {k: _untimed(v) for k, v in state.parts.items()}, n_quiet, eng
 
 
@@ -152,6 +158,23 @@ def test_quiet_ticks_fly_the_same_between_imaged_frames():
     # quiet
     n_quiet, n, _ = assert_same_flight("paper-calm", 5.0, fidelity="image")
     assert n_quiet > 0.6 * n
+
+
+def test_wall_end_quiet_ticks_hold_at_the_end_the_same(codes):
+    # WALL END's law (eqs. 7-8, its along-wall speed of the visible end: constant through a
+    # calm) quiet too: the wall-end scenario at 0.25 m/s along the wall, the end reached ~59 s
+    sc = parse_scenario(WALL_END.replace("ydot_d = 0.05", "ydot_d = 0.25"), "wall-end-fast",
+                        "tests/test_stretch_engine.py")
+    _, _, eng = assert_same_flight(sc, 66.0)
+    assert eng.mode == WALL_END_MODE and eng.quiet_modes[WALL_END_MODE] > 250
+
+
+def test_too_near_quiet_ticks_back_off_the_same(codes):
+    # x_d set to the standoff in the waves: TOO NEAR (eqs. 7-8 with no along-wall motion,
+    # no evasion) flown quiet, the same tick by tick
+    at = {250: lambda e: e.command({"op": "set", "key": "x_d", "value": 1.0})}
+    _, _, eng = assert_same_flight("paper-waves", 25.0, at=at)
+    assert eng.mode == TOO_NEAR and eng.quiet_modes[TOO_NEAR] > 300
 
 
 def test_switched_off_every_tick_goes_the_python_way(monkeypatch, codes):

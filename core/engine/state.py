@@ -106,6 +106,7 @@ NOT_STATE: dict[str, dict[str, tuple[str, str]]] = {
                             "(core.engine.stretch; its objects made at its end)"),
         "_kit_c0": (EPHEMERAL, "wall clock of the stretch's last made ticks (timing only)"),
         "_kit_calm": (DERIVED, "the calm the stretch's kit was made for"),
+        "_kit_law": (DERIVED, "the stretch's law: its along-wall speed (core.engine.stretch)"),
         "_kit_seen": (EPHEMERAL, "the stretch's calls made into objects (end_stretch)"),
         "_kit_synced": (EPHEMERAL, "the stretch's ticks made into objects (end_stretch)"),
         "_kit_arrays": (EPHEMERAL, "the stretch kit's own arrays, made once (core.engine.stretch)"),

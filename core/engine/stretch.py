@@ -2,7 +2,9 @@
 
 A *quiet* tick is one on which nothing happens that needs the engine's Python: the mode
 ladder's calm holds (:class:`core.engine.machine.Calm`), the mode is flown by eqs. 7-8 on the
-estimate (SERVOING, CORNER: ``ControlLaws._follow``), no sonar frame comes, the surge monitor
+estimate with an along-wall speed constant through the calm (SERVOING and CORNER:
+``ControlLaws._follow``; WALL END; TOO NEAR without an evasion nor dead reckoning:
+``Engine._stretch_law``), no sonar frame comes, the surge monitor
 has nothing to say, no axis saturates. :func:`quiet_tick_nb` is such a tick in ONE compiled
 call from the sensors' sample rows, exact to :meth:`core.engine.Engine.tick` on it: the
 intake (the estimator's own compiled rules, :func:`core.fusion.intake_dvl` ...), the
@@ -46,8 +48,9 @@ What breaks a stretch (the tick goes to Python at that stage, :data:`STAGES`):
   saturation alert's timer) or a thrust that is not finite (the alarm).
 
 What is checked once, when the kit is made (``Engine.stretch_kit``, None when any fails):
-the calm built and its key (``CALM_KEY``) the engine's (only events change it), one tick look
-(the surge monitor's) left to ``_follow`` in the mode, the thrust on, the three navigation
+the calm built and its key (``CALM_KEY``) the engine's (only events change it), its one tick
+look the surge monitor's (left to the law, or run by the ladder: the same step before the
+same law), a law of :meth:`Stretch._stretch_law`, the thrust on, the three navigation
 devices heard, no recorder, no link report, no sonar beams, no open saturation, no refusal
 run of the depth gate, the journal's segment the law's (no step test holding, no command
 pending).
@@ -77,6 +80,7 @@ from numba import njit
 from core.control import SATURATION_FLAGS, looked_control_tick, nearest_wall, thrust_sent
 from core.engine.config import DVL_FRESH_S, HEALTH_CHECK_S
 from core.engine.ladder import CALM_KEY
+from core.engine.laws import ControlLaws
 from core.engine.machine import credible_of
 from core.fusion import (_AGE, _T, _CODE, _PSI, _R, _THETA, _PHI, _U, _V, _VAR_X,
                          _W, _X, _YDOT, _Z, DEPTH_FIRST, DEPTH_IN_GATE, depth_gate,
@@ -405,6 +409,8 @@ class Stretch:
     _kit: tuple | None = None
     _kit_c0 = 0.0
     _kit_calm = None
+    #: the stretch's law (:meth:`_stretch_law`)
+    _kit_law: tuple | None = None
     #: the kit's calls and ticks already made into objects (end_stretch)
     _kit_seen = 0.0
     _kit_synced = 0
@@ -438,15 +444,16 @@ class Stretch:
         if (not on or calm is None or self.recorder is not None or self._last_tick_t is None
                 or not (self.calm_ticks and self.steady_ticks)):
             return None
-        ms = self.mode_state
         looks = calm.looks
-        if (self.control_laws[ms.mode] != "_follow" or len(looks) != 1
-                or looks[0][0] != "watch_surge"):
+        if len(looks) != 1 or looks[0][0] != "watch_surge":
             return None
         try:
             if CALM_KEY(self) != calm.key:
                 return None
         except (TypeError, ValueError):
+            return None
+        law = self._stretch_law()
+        if law is None:
             return None
         if (self.link is not self._report_link or self._report_to is not None
                 or self.sonar_beams or not self.frame_id or self._sat_since is not None
@@ -485,14 +492,35 @@ class Stretch:
                                                           nav_t["depth"])
         ke[K_HEALTH_T], ke[K_HEALTH_S], ke[K_DVL_FRESH] = self._health_t, HEALTH_CHECK_S, DVL_FRESH_S
         ke[K_LEVER_X] = float(f.lever_arm[0])
-        ke[K_XD], ke[K_ZD], ke[K_PSID], ke[K_YDOTD] = sp.x_d, sp.z_d, sp.psi_d, sp.ydot_d
+        ke[K_XD], ke[K_ZD], ke[K_PSID], ke[K_YDOTD] = sp.x_d, sp.z_d, sp.psi_d, law[0]
         ke[K_DT], ke[K_THRUST_ON] = self.config.period_s, 1.0
         ke[K_GATE], ke[K_RATE] = fu.depth_gate_m, fu.depth_rate_max_mps
         ke[K_LAST_T] = self._last_tick_t
         ke[K_TAU0:K_TAU3 + 1] = self.tau
-        self._kit, self._kit_c0, self._kit_calm = kit, _perf_counter(), calm
+        self._kit, self._kit_c0, self._kit_calm, self._kit_law = kit, _perf_counter(), calm, law
         self._kit_seen, self._kit_synced = 0.0, 0
         return kit
+
+    def _stretch_law(self) -> tuple | None:
+        """The law a quiet tick of this mode flies, eqs. 7-8 on the estimate with the
+        operator's x_d and z_d and an along-wall speed constant through a calm: (ydot_d for
+        the compiled law, m/s; ``ydot_d_in_force`` as the Python law sets it; the ``ydot_d``
+        ``_follow`` is called with, None for the setpoint's), or None (no quiet tick in this
+        mode). SERVOING and CORNER (``_follow``: the setpoint's ydot_d), WALL END
+        (``_law_wall_end``: :meth:`_wall_end_speed`, of the fix path's findings, the setpoint
+        and the configuration: the calm's key), TOO NEAR without an evasion nor dead
+        reckoning (``_law_too_near``: 0)."""
+        name = self.control_laws[self.mode_state.mode]
+        if name == "_follow" and type(self)._follow is ControlLaws._follow:
+            yd = self.follower.setpoint.ydot_d
+            return yd, yd, None
+        if name == "_law_wall_end" and type(self)._law_wall_end is ControlLaws._law_wall_end:
+            yd = self._wall_end_speed()
+            return yd, float(yd), yd
+        if (name == "_law_too_near" and type(self)._law_too_near is ControlLaws._law_too_near
+                and self.mode_state.evasion is None and not self._on_dead_reckoning):
+            return 0.0, 0.0, 0.0
+        return None
 
     def stretch_bound(self, t: float) -> int:
         """How many ticks from ``t`` (s, the next tick's time) on the stretch may run before
@@ -575,7 +603,7 @@ class Stretch:
         self.errors = {"e_x": ke[K_E_X], "e_psi_deg": math.degrees(ke[K_E_PSI]),
                        "e_z": ke[K_E_Z], "e_ydot": ke[K_E_YDOT]}
         self.tau_raw, self.saturated, self.tau_i = f._tau_raw, _UNSATURATED, f._f_I
-        self.ydot_d_in_force = f.setpoint.ydot_d
+        self.ydot_d_in_force = self._kit_law[1]
         self.tuning._seg.t_last = t
 
     def finish_tick(self, code: int, rows: np.ndarray, m: int) -> np.ndarray:
@@ -631,7 +659,9 @@ class Stretch:
             self._look = None
             self._ladder(t, est, None)
             return self._tick_after_ladder(t, est, (), (), c0)
-        # within _follow (the calm held, its look left to the law; the thrust on: the kit's)
+        # within the law's look (the calm held: the ladder left the look to the law or ran
+        # it as its one tick look, the same monitor's step before the same law; the thrust
+        # on: the kit's)
         self._journal_t, self._thrust_on = t, True
         if code == BREAK_LOOK:
             look = self._surge_look(t, est)   # (the arguments the compiled step had)
@@ -643,7 +673,7 @@ class Stretch:
         e_x, e_psi, e_z, e_ydot = ke[K_E_X:K_E_YDOT + 1].tolist()
         out = (np.array(ke[K_LAW_TAU:K_LAW_TAU + 4]), f._tau_raw, SATURATION_FLAGS[int(ke[K_FLAGS])],
                None, None, e_x, e_psi, e_z, e_ydot, f._f_I)
-        return self._tick_law(t, est, self._follow_took, (out, est, None, None, kit[7]), (),
+        return self._tick_law(t, est, self._follow_took, (out, est, None, self._kit_law[2], kit[7]), (),
                               (), c0)
 
     def quiet_tick(self, rows: np.ndarray, m: int) -> bool:
