@@ -224,16 +224,23 @@ def nearest_wall(x: float, var_x: float) -> float:
 nearest_wall_py = nearest_wall.py_func
 
 
+@njit(cache=True)
 def hold_off_distance(x_d: float, standoff_m: float, var_x: float) -> float:
     """The distance held off the last known wall on dead reckoning (LOST WALL, TOO NEAR with
     no fresh fix, FAILSAFE "hold" / "surface"), m: ``max(x_d, standoff + LOST_HOLD_MARGIN_M
     + STANDOFF_SIGMAS sigma_x)``, so that :func:`nearest_wall` stays beyond the standoff by
     the margin as the uncertainty grows (with ``sigma_x`` growing 0.01 m/s,
     :class:`core.fusion.WallEstimator`, the vehicle backs off 2 cm/s once it is beyond x_d);
-    at most the upper bound of ``x_d`` (30 m)."""
+    at most the upper bound of ``x_d`` (30 m). Compiled for the engine's quiet tick
+    (core.engine.stretch); the engine's Python calls its ``py_func``
+    (:data:`hold_off_distance_py`)."""
     sigma = math.sqrt(max(0.0, float(var_x))) if math.isfinite(var_x) else 0.0
     hold = max(float(x_d), float(standoff_m) + LOST_HOLD_MARGIN_M + STANDOFF_SIGMAS * sigma)
-    return min(hold, SETPOINT_BOUNDS["x_d"][1])
+    return min(hold, _X_D_MAX)
+
+
+#: :func:`hold_off_distance` as Python (the engine's lost-wall rules)
+hold_off_distance_py = hold_off_distance.py_func
 
 
 #: setpoint bounds in operator units (psi_d in degrees)
@@ -243,6 +250,8 @@ SETPOINT_BOUNDS: dict[str, tuple[float, float, str]] = {
     "z_d": (0.0, 100.0, "m"),
     "ydot_d": (-0.5, 0.5, "m/s"),      # within the vehicle's sway capability
 }
+#: the upper bound of x_d, m (:func:`hold_off_distance`'s, compiled: a number, not the dict)
+_X_D_MAX = SETPOINT_BOUNDS["x_d"][1]
 
 
 @dataclass(frozen=True, slots=True)

@@ -24,7 +24,7 @@ from core.engine.stretch import (BREAK_HEALTH, BREAK_INTAKE, BREAK_LAW, BREAK_LO
                                  rows_of_samples, samples_of_rows)
 from core.messages import AttitudeSample, DepthSample, DvlSample, GyroSample
 from sim.faults import parse_faults
-from core.modes import TOO_NEAR, WALL_END as WALL_END_MODE
+from core.modes import FAILSAFE, LOST_WALL, TOO_NEAR, WALL_END as WALL_END_MODE
 from sim.scenario import WALL_END, build, load_scenario, parse_scenario
 
 
@@ -175,6 +175,18 @@ def test_too_near_quiet_ticks_back_off_the_same(codes):
     at = {250: lambda e: e.command({"op": "set", "key": "x_d", "value": 1.0})}
     _, _, eng = assert_same_flight("paper-waves", 25.0, at=at)
     assert eng.mode == TOO_NEAR and eng.quiet_modes[TOO_NEAR] > 300
+
+
+def test_lost_wall_and_its_failsafe_hold_quiet_on_dead_reckoning_the_same(codes):
+    # the sonar blacked out in the waves: LOST WALL holds off the last known wall on dead
+    # reckoning (its hold-off distance growing with sigma_x each tick, the journal's tick
+    # after the law), then the lost-wall FAILSAFE's hold (no tick look): quiet, the same
+    # (LOST WALL 3 s after the last fix, its FAILSAFE 30 s later, zero thrust on guard, the
+    # hold once 2 sigma_x brings the last known wall within the standoff: ~57 s)
+    faults = [{"kind": "sonar_blackout", "start_s": 2.0, "duration_s": 62.0}]
+    _, _, eng = assert_same_flight("paper-waves", 62.0, faults)
+    assert eng.quiet_modes[LOST_WALL] > 500 and eng.quiet_modes[FAILSAFE] > 100
+    assert eng.mode == FAILSAFE and eng.mode_state.failsafe.keep_clear == "hold"
 
 
 def test_switched_off_every_tick_goes_the_python_way(monkeypatch, codes):

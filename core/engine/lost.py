@@ -7,7 +7,8 @@ from __future__ import annotations
 import math
 from dataclasses import replace as _replace
 
-from core.control import LOST_HOLD_MARGIN_M, STANDOFF_SIGMAS, hold_off_distance
+from core.control import LOST_HOLD_MARGIN_M, STANDOFF_SIGMAS
+from core.control import hold_off_distance_py as hold_off_distance
 from core.control import nearest_wall_py as nearest_wall
 from core.fusion import Estimate
 from core.modes import LOST_WALL, TOO_NEAR

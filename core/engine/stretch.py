@@ -3,8 +3,9 @@
 A *quiet* tick is one on which nothing happens that needs the engine's Python: the mode
 ladder's calm holds (:class:`core.engine.machine.Calm`), the mode is flown by eqs. 7-8 on the
 estimate with an along-wall speed constant through the calm (SERVOING and CORNER:
-``ControlLaws._follow``; WALL END; TOO NEAR without an evasion nor dead reckoning:
-``Engine._stretch_law``), no sonar frame comes, the surge monitor
+``ControlLaws._follow``; WALL END; TOO NEAR without an evasion; and on dead reckoning LOST
+WALL's hold-off and the lost-wall FAILSAFE's hold: ``Stretch._stretch_law``), no sonar frame
+comes, the surge monitor
 has nothing to say, no axis saturates. :func:`quiet_tick_nb` is such a tick in ONE compiled
 call from the sensors' sample rows, exact to :meth:`core.engine.Engine.tick` on it: the
 intake (the estimator's own compiled rules, :func:`core.fusion.intake_dvl` ...), the
@@ -50,7 +51,7 @@ What breaks a stretch (the tick goes to Python at that stage, :data:`STAGES`):
 What is checked once, when the kit is made (``Engine.stretch_kit``, None when any fails):
 the calm built and its key (``CALM_KEY``) the engine's (only events change it), its one tick
 look the surge monitor's (left to the law, or run by the ladder: the same step before the
-same law), a law of :meth:`Stretch._stretch_law`, the thrust on, the three navigation
+same law) or none, a law of :meth:`Stretch._stretch_law`, the thrust on, the three navigation
 devices heard, no recorder, no link report, no sonar beams, no open saturation, no refusal
 run of the depth gate, the journal's segment the law's (no step test holding, no command
 pending).
@@ -77,15 +78,17 @@ import zlib
 import numpy as np
 from numba import njit
 
-from core.control import SATURATION_FLAGS, looked_control_tick, nearest_wall, thrust_sent
+from core.control import (SATURATION_FLAGS, control_tick, hold_off_distance,
+                          looked_control_tick, nearest_wall, thrust_sent)
 from core.engine.config import DVL_FRESH_S, HEALTH_CHECK_S
 from core.engine.ladder import CALM_KEY
 from core.engine.laws import ControlLaws
 from core.engine.machine import credible_of
-from core.fusion import (_AGE, _T, _CODE, _PSI, _R, _THETA, _PHI, _U, _V, _VAR_X,
+from core.fusion import (_AGE, _DR, _T, _CODE, _PSI, _R, _THETA, _PHI, _U, _V, _VAR_X,
                          _W, _X, _YDOT, _Z, DEPTH_FIRST, DEPTH_IN_GATE, depth_gate,
                          intake_attitude, intake_dvl, intake_gyro, propagate_state)
 from core.messages import AttitudeSample, DepthSample, DvlSample, GyroSample, slot_maker
+from core.tuning import segment_update
 
 #: the stage codes of :func:`quiet_tick_nb` (0: the tick done quiet)
 QUIET, BREAK_INTAKE, BREAK_PROPAGATE, BREAK_CALM, BREAK_LOOK, BREAK_LAW, BREAK_HEALTH = range(7)
@@ -118,7 +121,13 @@ KIND_DVL, KIND_GYRO, KIND_ATT, KIND_DEPTH = 0.0, 1.0, 2.0, 3.0
 #: K_STAMP: every call writes :data:`STAMP` there (a compiled copy made from other sources
 #: writes another, or nothing: :func:`kernel_current`); K_PROBE: 1.0, a call only stamps
 K_STAMP, K_PROBE = K_LAW_TAU + 4, K_LAW_TAU + 5
-K_SIZE = K_PROBE + 1
+#: K_HOLD: 1.0, the law holds off the last known wall on dead reckoning (LostWall's
+#: ``_hold_off``: x_d the hold-off distance, the journal's tick taken after the law);
+#: K_STANDOFF its standoff, m; K_HOLD_XD the tick's hold-off distance, m
+K_HOLD, K_STANDOFF, K_HOLD_XD = K_PROBE + 1, K_PROBE + 2, K_PROBE + 3
+#: K_NO_LOOK: 1.0, the calm has no tick look (the lost-wall FAILSAFE's hold: the law alone)
+K_NO_LOOK = K_HOLD_XD + 1
+K_SIZE = K_NO_LOOK + 1
 #: the loop-period ring's length (``_Stats.period``'s: its last ``n`` ticks)
 PERIOD_RING = 500
 
@@ -269,25 +278,45 @@ def _quiet_after_health(st, mbuf, mst, mk, work, law, seg, ke, per, t, tau_out, 
             return BREAK_CALM
     # 4. the surge look (Evasion._surge_look: a fresh DVL velocity, finite inputs) and eqs.
     # 7-8 with the journal's tick (ControlLaws._follow -> core.control.looked_control_tick)
-    if not t - ke[K_NAV_DVL] <= ke[K_DVL_FRESH]:
+    looked = ke[K_NO_LOOK] == 0.0
+    if looked and not t - ke[K_NAV_DVL] <= ke[K_DVL_FRESH]:
         return BREAK_CALM
     x, psi, z = st[_X], st[_PSI], st[_Z]
     u, v, w, r, phi, theta = st[_U], st[_V], st[_W], st[_R], st[_PHI], st[_THETA]
-    if not math.isfinite(u + v + w + r + phi + theta):
+    if looked and not math.isfinite(u + v + w + r + phi + theta):
         return BREAK_CALM
+    hold = ke[K_HOLD] != 0.0
+    x_d, seg_t = ke[K_XD], t
+    if hold:   # (LostWall._hold_off: on dead reckoning with x, psi, z, else station keeping)
+        if not (st[_DR] != 0.0 and math.isfinite(x) and math.isfinite(psi)
+                and math.isfinite(z)):
+            return BREAK_CALM
+        x_d = hold_off_distance(ke[K_XD], ke[K_STANDOFF], st[_VAR_X])
+        ke[K_HOLD_XD] = x_d
+        seg_t = math.nan   # (a law with its own x_d: the journal takes the tick after it)
     thrust_on = ke[K_THRUST_ON] != 0.0
-    code, flags, e_x, e_psi, e_z, e_ydot, _, _ = looked_control_tick(
-        mbuf, mst, mk, t, ke[K_TAU0], u, v, w, r, phi, theta, psi, ke[K_LEVER_X],
-        x, psi, z, phi, theta, u, v, w, r, ke[K_XD], ke[K_ZD], ke[K_PSID], ke[K_YDOTD], work,
-        law, ke[K_DT], tau_out, seg, t, thrust_on)
+    if looked:
+        code, flags, e_x, e_psi, e_z, e_ydot, _, _ = looked_control_tick(
+            mbuf, mst, mk, t, ke[K_TAU0], u, v, w, r, phi, theta, psi, ke[K_LEVER_X],
+            x, psi, z, phi, theta, u, v, w, r, x_d, ke[K_ZD], ke[K_PSID], ke[K_YDOTD], work,
+            law, ke[K_DT], tau_out, seg, seg_t, thrust_on)
+    else:
+        code = 0
+        flags, e_x, e_psi, e_z, e_ydot, _, _ = control_tick(
+            x, psi, z, phi, theta, u, v, w, r, x_d, ke[K_ZD], ke[K_PSID], ke[K_YDOTD], work,
+            law, ke[K_DT], tau_out, seg, seg_t, thrust_on)
     if code != 0:
         ke[K_LOOK_CODE] = code
         return BREAK_LOOK
+    if hold:
+        e_x = x - ke[K_XD]   # (the errors against the operator's x_d: ControlLaws._follow_took)
     ke[K_E_X], ke[K_E_PSI], ke[K_E_Z], ke[K_E_YDOT], ke[K_FLAGS] = e_x, e_psi, e_z, e_ydot, flags
     if flags != 0 or not thrust_sent(tau_out, thrust_on):
         for i in range(4):
             ke[K_LAW_TAU + i] = tau_out[i]
         return BREAK_LAW
+    if hold:   # the journal's tick (TuningJournal.on_tick: the errors, the thrust sent)
+        segment_update(seg, t, e_x, math.degrees(e_psi), e_z, e_ydot, tau_out, False)
     # 5. the tick's end: what it sent, its loop period, the journal's time (Engine.tick)
     k = int(ke[K_TICKS])
     per[k % PERIOD_RING] = t - ke[K_LAST_T]
@@ -445,7 +474,7 @@ class Stretch:
                 or not (self.calm_ticks and self.steady_ticks)):
             return None
         looks = calm.looks
-        if len(looks) != 1 or looks[0][0] != "watch_surge":
+        if looks and (len(looks) != 1 or looks[0][0] != "watch_surge"):
             return None
         try:
             if CALM_KEY(self) != calm.key:
@@ -492,7 +521,10 @@ class Stretch:
                                                           nav_t["depth"])
         ke[K_HEALTH_T], ke[K_HEALTH_S], ke[K_DVL_FRESH] = self._health_t, HEALTH_CHECK_S, DVL_FRESH_S
         ke[K_LEVER_X] = float(f.lever_arm[0])
-        ke[K_XD], ke[K_ZD], ke[K_PSID], ke[K_YDOTD] = sp.x_d, sp.z_d, sp.psi_d, law[0]
+        ke[K_XD], ke[K_PSID], ke[K_YDOTD] = sp.x_d, sp.psi_d, law[0]
+        ke[K_ZD] = sp.z_d if law[4] is None else law[4]
+        ke[K_HOLD], ke[K_STANDOFF] = (1.0 if law[3] else 0.0), self.config.min_standoff_m
+        ke[K_NO_LOOK] = 0.0 if looks else 1.0
         ke[K_DT], ke[K_THRUST_ON] = self.config.period_s, 1.0
         ke[K_GATE], ke[K_RATE] = fu.depth_gate_m, fu.depth_rate_max_mps
         ke[K_LAST_T] = self._last_tick_t
@@ -502,24 +534,38 @@ class Stretch:
         return kit
 
     def _stretch_law(self) -> tuple | None:
-        """The law a quiet tick of this mode flies, eqs. 7-8 on the estimate with the
-        operator's x_d and z_d and an along-wall speed constant through a calm: (ydot_d for
-        the compiled law, m/s; ``ydot_d_in_force`` as the Python law sets it; the ``ydot_d``
-        ``_follow`` is called with, None for the setpoint's), or None (no quiet tick in this
-        mode). SERVOING and CORNER (``_follow``: the setpoint's ydot_d), WALL END
-        (``_law_wall_end``: :meth:`_wall_end_speed`, of the fix path's findings, the setpoint
-        and the configuration: the calm's key), TOO NEAR without an evasion nor dead
-        reckoning (``_law_too_near``: 0)."""
+        """The law a quiet tick of this mode flies, eqs. 7-8 on the estimate with an
+        along-wall speed constant through a calm: (ydot_d for the compiled law, m/s;
+        ``ydot_d_in_force`` as the Python law sets it; the ``ydot_d`` ``_follow`` is called
+        with, None for the setpoint's; whether it holds off the last known wall on dead
+        reckoning, ``LostWall._hold_off``; its z_d, None for the setpoint's), or None (no
+        quiet tick in this mode). SERVOING and CORNER (``_follow``: the setpoint's ydot_d),
+        WALL END (``_law_wall_end``: :meth:`_wall_end_speed`, of the fix path's findings,
+        the setpoint and the configuration: the calm's key), TOO NEAR without an evasion
+        (``_law_too_near``: 0; on dead reckoning the hold-off), LOST WALL (``_law_hold_off``)
+        and the lost-wall FAILSAFE's "hold" and "surface" (``_law_failsafe``: z_d 0)."""
         name = self.control_laws[self.mode_state.mode]
-        if name == "_follow" and type(self)._follow is ControlLaws._follow:
+        cls = type(self)
+        if name == "_follow" and cls._follow is ControlLaws._follow:
             yd = self.follower.setpoint.ydot_d
-            return yd, yd, None
-        if name == "_law_wall_end" and type(self)._law_wall_end is ControlLaws._law_wall_end:
+            return yd, yd, None, False, None
+        if cls._follow is not ControlLaws._follow:
+            return None
+        if name == "_law_wall_end" and cls._law_wall_end is ControlLaws._law_wall_end:
             yd = self._wall_end_speed()
-            return yd, float(yd), yd
-        if (name == "_law_too_near" and type(self)._law_too_near is ControlLaws._law_too_near
-                and self.mode_state.evasion is None and not self._on_dead_reckoning):
-            return 0.0, 0.0, 0.0
+            return yd, float(yd), yd, False, None
+        hold_ok = cls._hold_off is ControlLaws._hold_off
+        if (name == "_law_too_near" and cls._law_too_near is ControlLaws._law_too_near
+                and self.mode_state.evasion is None):
+            if not self._on_dead_reckoning:
+                return 0.0, 0.0, 0.0, False, None
+            return (0.0, 0.0, 0.0, True, None) if hold_ok else None
+        if name == "_law_hold_off" and cls._law_hold_off is ControlLaws._law_hold_off and hold_ok:
+            return 0.0, 0.0, 0.0, True, None
+        fs = self.mode_state.failsafe
+        if (name == "_law_failsafe" and cls._law_failsafe is ControlLaws._law_failsafe
+                and hold_ok and fs.keep_clear == "hold"):
+            return 0.0, 0.0, 0.0, True, (0.0 if fs.action == "surface" else None)
         return None
 
     def stretch_bound(self, t: float) -> int:
@@ -673,7 +719,10 @@ class Stretch:
         e_x, e_psi, e_z, e_ydot = ke[K_E_X:K_E_YDOT + 1].tolist()
         out = (np.array(ke[K_LAW_TAU:K_LAW_TAU + 4]), f._tau_raw, SATURATION_FLAGS[int(ke[K_FLAGS])],
                None, None, e_x, e_psi, e_z, e_ydot, f._f_I)
-        return self._tick_law(t, est, self._follow_took, (out, est, None, self._kit_law[2], kit[7]), (),
+        hold = self._kit_law[3]   # (the hold-off: its own x_d, the journal's tick after it)
+        return self._tick_law(t, est, self._follow_took,
+                              (out, est, float(ke[K_HOLD_XD]) if hold else None,
+                               self._kit_law[2], None if hold else kit[7]), (),
                               (), c0)
 
     def quiet_tick(self, rows: np.ndarray, m: int) -> bool:
