@@ -13,7 +13,9 @@ Flies a scenario at fix fidelity twice from the same seed:
 
 Prints the CPU us per quiet tick compiled (the loop over the stretch's ticks), the Python
 per stretch (its kit and its end) spread over its quiet ticks, ``finish_tick`` per broken
-tick, and ``Engine.tick`` on the same ticks; the best of ``--repeats``.
+tick, and ``Engine.tick`` on the same ticks; and the engine's side over all ticks (quiet,
+broken and the Python ticks between stretches) against ``Engine.tick`` over all; the best
+of ``--repeats``.
 
     PYTHONPATH=. .venv/bin/python bench/bench_quiet_tick.py --duration 60 --repeats 3
 """
@@ -101,7 +103,7 @@ def stretch_flight(name: str, seed: int, n: int, rows, ms, ts, ok):
     ticks quiet and broken, each tick's thrust."""
     link, polled, eng, period = _engine(name, seed)
     taus, recs = np.zeros((n, 4)), np.zeros((n, 9))
-    c_loop = c_py = c_finish = 0.0
+    c_loop = c_py = c_finish = c_tick = 0.0
     n_quiet = n_broken = 0
     k = 0
     while k < n:
@@ -115,7 +117,9 @@ def stretch_flight(name: str, seed: int, n: int, rows, ms, ts, ok):
         if kit is None or j == 0:
             link.advance(period)
             polled.__dict__["pending"] = link.poll()
+            c0 = _cpu()
             eng.tick()
+            c_tick += _cpu() - c0
             taus[k] = eng.tau
             k += 1
             continue
@@ -142,7 +146,7 @@ def stretch_flight(name: str, seed: int, n: int, rows, ms, ts, ok):
             eng.end_stretch()
             c_py += _cpu() - c0
             k += done
-    return c_loop, c_py, c_finish, n_quiet, n_broken, taus, recs
+    return c_loop, c_py, c_finish, c_tick, n_quiet, n_broken, taus, recs
 
 
 def main() -> None:
@@ -157,16 +161,17 @@ def main() -> None:
     best = None
     for _ in range(a.repeats):
         cpu, taus, rows, ms, ts, ok = python_flight(a.scenario, a.seed, n)
-        c_loop, c_py, c_fin, n_quiet, n_broken, taus2, _ = stretch_flight(
+        c_loop, c_py, c_fin, c_tick, n_quiet, n_broken, taus2, _ = stretch_flight(
             a.scenario, a.seed, n, rows, ms, ts, ok)
         if not np.array_equal(taus, taus2):
             raise SystemExit("the stretch's thrust differs from Engine.tick's")
         figs = (c_loop / n_quiet * 1e6, c_py / n_quiet * 1e6,
                 c_fin / max(1, n_broken) * 1e6, float(np.mean(cpu[ok])) * 1e6,
-                float(np.mean(cpu)) * 1e6, n_quiet, n_broken)
+                float(np.mean(cpu)) * 1e6, n_quiet, n_broken,
+                (c_loop + c_py + c_fin + c_tick) / n * 1e6)
         if best is None or figs[0] + figs[1] < best[0] + best[1]:
             best = figs
-    q, py, fin, tick_ok, tick_all, n_quiet, n_broken = best
+    q, py, fin, tick_ok, tick_all, n_quiet, n_broken, whole = best
     print(f"{a.scenario} seed {a.seed}, {n} ticks at fix fidelity; best of {a.repeats}")
     print(f"  quiet ticks {n_quiet} ({100.0 * n_quiet / n:.1f} %), broken {n_broken}")
     print(f"  quiet tick compiled (in the loop)    {q:7.2f} us CPU")
@@ -174,6 +179,8 @@ def main() -> None:
     print(f"  finish_tick (a broken tick)          {fin:7.2f} us")
     print(f"  Engine.tick on the ticks with rows   {tick_ok:7.2f} us   (all ticks {tick_all:.2f})")
     print(f"  ratio Engine.tick / quiet (with its Python) {tick_ok / (q + py):.1f}x")
+    print(f"  the engine's side a tick, all ticks (quiet, broken, Python): {whole:.2f} us "
+          f"against {tick_all:.2f} us ({tick_all / whole:.1f}x)")
 
 
 if __name__ == "__main__":
