@@ -614,10 +614,10 @@ class _Kept:
         self.set(obj, value)
 
 
-# A latest sample's floats into the estimator's array (its flag 1.0, then its fields: the one
-# place each kind's fields and indices are written; a memoryview of _st or _st itself): what
-# the _Latest descriptors and the intake (WallEstimator.on_dvl ...) store
-_isfinite = math.isfinite   # (the intake's: one global look-up a check, not two)
+# A latest sample's floats into the estimator's array (its flag 1.0, then its fields; a
+# memoryview of _st or _st itself): what the _Latest descriptors store (a restore, a depth
+# step taken); the intake's rules below (intake_dvl ...) store the same fields of the samples
+# they take, each rule compiled once for both paths
 
 
 def _put_dvl(st, s: DvlSample) -> None:
