@@ -123,9 +123,7 @@ def assert_same_flight(name, seconds, faults=(), at=None, fidelity="fix"):
 
 def test_quiet_ticks_fly_paper_calm_as_the_python_ticks(codes):
     n_quiet, n, _ = assert_same_flight("paper-calm", 20.0)
-    # most ticks of a calm run are quiet (the counted calls: those, and the kernel's one probe
-    # a process: stretch.check_kernel)
-    assert codes[QUIET] - n_quiet in (0, 1) and n_quiet > 0.8 * n
+    assert n_quiet == codes[QUIET] and n_quiet > 0.8 * n   # most ticks of a calm run are quiet
     assert codes[BREAK_HEALTH] > 0   # the 4 Hz health check: run in Python, the tick goes on
 
 

@@ -329,6 +329,10 @@ def _quiet_after_health(st, mbuf, mst, mk, work, law, seg, ke, per, t, tau_out, 
     return QUIET
 
 
+#: the compiled quiet tick itself (check_kernel probes and compiles this one, whatever the
+#: module's name is bound to)
+_QUIET_TICK_NB = quiet_tick_nb
+
 _dvl_sample = slot_maker(DvlSample)
 _gyro_sample = slot_maker(GyroSample)
 _attitude_sample = slot_maker(AttitudeSample)
@@ -413,12 +417,12 @@ def check_kernel(kit: tuple) -> None:
     ke = kit[8]
     for attempt in range(2):
         ke[K_STAMP], ke[K_PROBE] = 0.0, 1.0
-        quiet_tick_nb(kit, np.zeros((1, ROW_COLUMNS)), 0, -math.inf, np.zeros(4), np.zeros(9))
+        _QUIET_TICK_NB(kit, np.zeros((1, ROW_COLUMNS)), 0, -math.inf, np.zeros(4), np.zeros(9))
         ke[K_PROBE] = 0.0
         if ke[K_STAMP] == STAMP:
             _KERNEL_CHECKED.append(True)
             return
-        quiet_tick_nb.recompile()
+        _QUIET_TICK_NB.recompile()
     raise RuntimeError("core.engine.stretch.quiet_tick_nb: its compiled code is not today's "
                        "sources' (clear the numba cache: the __pycache__ folders)")
 
