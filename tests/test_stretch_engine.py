@@ -241,3 +241,16 @@ def test_the_compiled_tick_stamps_todays_sources_and_its_probe_changes_nothing()
     stretch.check_kernel(kit)
     assert stretch.kernel_current(kit[8])
     assert {k: _untimed(v) for k, v in snapshot(eng).parts.items()} == before
+
+
+def test_a_stale_compiled_tick_is_refused_not_made_into_objects():
+    # a driver's cached loop may hold a quiet tick compiled from older sources: it stamps
+    # another CRC (or none), and the engine refuses to make its ticks into objects
+    _, _, _, eng = fly("paper-calm", 3.0, True)
+    kit = eng.stretch_kit()
+    assert kit is not None
+    ke = kit[8]
+    ke[stretch.K_TICKS] += 1.0          # (a tick as an older copy leaves it: no stamp)
+    ke[stretch.K_STAMP] = 0.0
+    with pytest.raises(RuntimeError, match="other sources"):
+        eng.end_stretch()

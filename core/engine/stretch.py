@@ -400,6 +400,12 @@ def kernel_current(ke: np.ndarray) -> bool:
     return ke[K_STAMP] == STAMP
 
 
+def _stale() -> None:
+    raise RuntimeError("a compiled quiet tick made from other sources ran on the engine's kit "
+                       "(a numba cache older than core/engine/stretch.py or its callees: a "
+                       "driver's cached loop; clear the __pycache__ folders)")
+
+
 #: whether this process's :func:`quiet_tick_nb` was checked against :data:`STAMP`
 _KERNEL_CHECKED: list = []
 
@@ -600,8 +606,10 @@ class Stretch:
             return
         ke = kit[8].tolist()
         fu = self.fusion
-        # the intake's objects (also of a broken tick's intake: its stage goes on from them)
         seen = self._kit_seen
+        if (ke[K_CALLS] > seen or ke[K_TICKS] > self._kit_synced) and ke[K_STAMP] != STAMP:
+            _stale()
+        # the intake's objects (also of a broken tick's intake: its stage goes on from them)
         if ke[K_CALLS] > seen:
             self._kit_seen = ke[K_CALLS]
             last = kit[9].tolist()
@@ -665,6 +673,8 @@ class Stretch:
         if kit is None:
             raise RuntimeError("finish_tick: no stretch under way (stretch_kit made none)")
         ke = kit[8]
+        if ke[K_STAMP] != STAMP:
+            _stale()
         t = float(ke[K_T])
         c0 = _perf_counter()
         fu = self.fusion
