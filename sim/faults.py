@@ -265,6 +265,37 @@ class FaultInjector:
         """True while a ``console_disconnect`` fault is on (nothing arrives on the channel)."""
         return bool(self._on("console_disconnect", t))
 
+    def quiet_until(self, t: float) -> float:
+        """The time (s) until which this injector is quiet from ``t`` on, ``t`` itself when
+        it is not quiet now: a lockstep stretch (``sim.link.SimLink.stretch_kit``) may run
+        the control periods that end before it, whose every sample passes :meth:`filter`
+        as it is, on which :meth:`before_step` changes nothing on the simulator and
+        :meth:`on_tick`, :meth:`commands_blocked` and :meth:`disconnected` do and answer
+        nothing.
+
+        Not quiet at ``t``: a fault active (any kind), a thruster or current fault whose
+        change :meth:`before_step` has yet to set on the simulator (one that ended since the
+        last step; before the first step), a flood's messages still waiting, an operator's
+        re-arm window (:data:`REARM_TRIES` s from ``end_s + rearm_after_s``). Else quiet until
+        the next fault's start or re-arm window's."""
+        if any(f.active(t) for f in self.faults) or not t == t:
+            return t
+        if self._vehicle_faults and (self._on("thruster", t) is not self._thr_seen
+                                     or self._on("current_surge", t) != self._surge_on):
+            return t
+        if self._has_flood and any(self._queues.values()):
+            return t
+        until = math.inf
+        for f in self.faults:
+            if f.start_s > t:
+                until = min(until, f.start_s)
+        for _, _, t_first, t_over in self._rearms:
+            if t_first <= t < t_over:
+                return t
+            if t_first > t:
+                until = min(until, t_first)
+        return until
+
     # ------------------------------------------------------------------ samples
     def filter(self, samples: list) -> list:
         """The samples as the engine receives them under the faults active at each one's time."""

@@ -21,7 +21,7 @@ from numba import njit
 
 from core.messages import (AttitudeSample, DepthSample, DvlSample, GyroSample, LinkHealth,
                            SonarBeam, SonarDetection, SonarFrame, slot_maker)
-from sim.simulator import Simulator
+from sim.simulator import STRETCH_PERIODS, SimKit, Simulator, _periods_before
 
 #: device name of each sample type
 DEVICE_OF = {DvlSample: "dvl", GyroSample: "gyro", AttitudeSample: "attitude",
@@ -227,13 +227,7 @@ class SimLink:
         """
         last_dt, n = self._advance_n
         if not (type(dt) is float and dt == last_dt):   # the lockstep's one period: checked once
-            if isinstance(dt, bool) or not isinstance(dt, (int, float)) or not math.isfinite(dt) or dt < 0:
-                raise ValueError(f"advance: dt={dt!r} must be a non-negative number of seconds")
-            n = round(dt * 1000.0 / self.sim.dt_ms)
-            if abs(n * self.sim.dt_ms - dt * 1000.0) > 1e-6:
-                raise ValueError(f"advance: dt={dt!r} s is not a whole number of {self.sim.dt_ms} ms ticks")
-            if type(dt) is float:
-                self._advance_n = (dt, n)
+            n = self._ticks_of(dt)
         if self._closed:
             raise RuntimeError("advance: link is closed")
         if self.faults is None:               # the samples wait in the simulator for the next
@@ -242,6 +236,100 @@ class SimLink:
         self.faults.before_step(self.sim, self.sim.t)
         self.sim.step(n)
         self._collect()
+
+    def _ticks_of(self, dt: float) -> int:
+        """The whole physics ticks of a step of ``dt`` s (:meth:`advance`'s check; a float
+        ``dt`` remembered, the lockstep's one period checked once)."""
+        if isinstance(dt, bool) or not isinstance(dt, (int, float)) or not math.isfinite(dt) or dt < 0:
+            raise ValueError(f"advance: dt={dt!r} must be a non-negative number of seconds")
+        n = round(dt * 1000.0 / self.sim.dt_ms)
+        if abs(n * self.sim.dt_ms - dt * 1000.0) > 1e-6:
+            raise ValueError(f"advance: dt={dt!r} s is not a whole number of {self.sim.dt_ms} ms ticks")
+        if type(dt) is float:
+            self._advance_n = (dt, n)
+        return n
+
+    # ---------------------------------------------------------------- the stretch
+    def stretch_kit(self, period: float, periods: int = STRETCH_PERIODS) -> SimKit | None:
+        """The simulator's kit for a stretch of control periods of ``period`` s
+        (:meth:`sim.simulator.Simulator.stretch_kit`: :func:`sim.simulator.sim_tick_nb`,
+        :func:`sim.simulator.send_tau_nb`), or None: the link closed, a fault injector not
+        quiet now (:meth:`sim.faults.FaultInjector.quiet_until`), or no stretch on the
+        simulator. The kit stops before a period that reaches the injector's next change.
+        The times not yet counted for health are counted first (the kit's are counted
+        after them, in order: :meth:`note_stretch`).
+
+        Between this call and :meth:`note_stretch` the driver steps the simulator only
+        through the kit; at a period the kit refuses (a code < 0) it calls note_stretch,
+        then :meth:`advance` (and the engine's tick) in Python."""
+        if self._closed:
+            return None
+        n = self._advance_n[1] if period == self._advance_n[0] else self._ticks_of(period)
+        stop = math.inf
+        if self.faults is not None:
+            now = self.sim.t
+            stop = self.faults.quiet_until(now)
+            if not stop > now:
+                return None
+        kit = self.sim.stretch_kit(n, stop, periods)
+        if kit is not None and (self._uncounted or self._tau_times):
+            self._count()
+        return kit
+
+    def stretch_bound(self, period: float) -> int:
+        """The control periods of ``period`` s a stretch may run from now: before the next
+        sonar capture or delivery (:meth:`sim.simulator.Simulator.stretch_bound`) and before
+        the fault injector's next change (:meth:`sim.faults.FaultInjector.quiet_until`; 0
+        while it is not quiet), 0 on a closed link."""
+        if self._closed:
+            return 0
+        sim = self.sim
+        bound = sim.stretch_bound(period)
+        if self.faults is not None and bound:
+            now = sim.t
+            stop = self.faults.quiet_until(now)
+            if not stop > now:
+                return 0
+            n = round(period * 1000.0 / sim.dt_ms)
+            # the periods whose last tick's time (k dt_ms / 1000 s) is before stop
+            j = _periods_before(sim.k, n, sim.dt_ms, stop * 1000.0)
+            while j and not (sim.k + j * n) * sim.dt_ms / 1000.0 < stop:
+                j -= 1
+            bound = min(bound, j)
+        return bound
+
+    def note_stretch(self, kit: SimKit) -> None:
+        """A stretch's end or break: the simulator's Python state put as the per-period
+        path leaves it (:meth:`sim.simulator.Simulator.end_stretch`; the kit ended), and
+        the kit's log (its periods' rows' devices and times, its commands' times) counted
+        for :meth:`health` as :meth:`poll` and :meth:`send_tau` would have left them
+        (:func:`count_times_nb`, after every batch left from before the stretch, which
+        :meth:`stretch_kit` counted; a batch since, of a Python period, after them)."""
+        log = self.sim.end_stretch(kit)
+        m = log.shape[0]
+        if not m:
+            return
+        t = log[:, 1].copy()
+        dev = log[:, 0].astype(np.intp)
+        if self._held + m > self._times_buf.shape[1]:
+            self._grow(self._held + m)
+        held = count_times_nb(t, dev, self._times_buf, self._rows, self._newest, False, 0.0,
+                              0.0, 0.0, self._rate_age)
+        if held < 0:
+            raise RuntimeError(f"link health: a device's row of times is full "
+                               f"({self._times_buf.shape[1]} times; not widened for {m} new)")
+        self._held = held
+
+    def hand_rows(self, rows: np.ndarray, m: int) -> None:
+        """A stretch's broken tick: the sensors' rows ``rows[:m]`` that :func:`sim.simulator.
+        sim_tick_nb` wrote for it, as the sample objects :meth:`poll` would have returned
+        (:meth:`sim.sensors.SensorSuite.rows_samples`, through the fault filter as
+        :meth:`advance` passes them), waiting in the link's queue for the next poll; their
+        times are the kit's log's (:meth:`note_stretch`), not counted again."""
+        samples = self.sim.sensors.rows_samples(rows, m)
+        if self.faults is not None and samples:
+            samples = self.faults.filter(samples)
+        self._queue.extend(samples)
 
     def _collect(self) -> None:
         new = self.sim.drain()

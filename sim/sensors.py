@@ -562,7 +562,13 @@ class SensorSuite:
             i, m, short = sensor_ticks_nb(rows, k0, dt_ms, self._st, self._sched, self._noise,
                                           out, i, m)
         self._m = m
-        samples = []
+        return self.rows_samples(out, m)
+
+    def rows_samples(self, out: np.ndarray, m: int) -> list[Sample]:
+        """The sample objects of the rows ``out[:m]`` (:func:`sensor_ticks_nb`'s, the columns
+        of :data:`_ROW`), in their order: :meth:`samples_after`'s, and a stretch's broken
+        tick's (:meth:`sim.link.SimLink.hand_rows`)."""
+        samples: list[Sample] = []
         append, head = samples.append, self._head
         for r in out[:m].tolist():              # the sample objects of the rows
             j = r[0]
@@ -609,6 +615,21 @@ class SensorSuite:
             parts += part
             pos += size
         self._noise = np.concatenate(parts)
+
+    def draw_ahead(self, span_ms: int) -> None:
+        """Each sensor's next noise blocks drawn now (:meth:`_draw`) until it has rows for
+        every sample it takes in the next ``span_ms`` ms (and one more), so that a stretch
+        of that long (:func:`sim.simulator.sim_tick_nb`) never runs out. The same rows in the
+        same order as drawn when short (each sensor's own generator, a fixed share of its
+        stream a sample): only when they are drawn differs."""
+        sched = self._sched
+        for j in range(4):
+            p, width = int(sched[j, _PERIOD]), int(sched[j, _WIDTH])
+            if p == 0:
+                continue
+            need = (span_ms // p + 2) * width
+            while sched[j, _END] - sched[j, _POS] < need:
+                self._draw(j)
 
     def _depth_with_head(self, r: list[float]) -> DepthSample:
         """A depth row left without its noise: the waves' dynamic head added, then the noise."""

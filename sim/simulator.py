@@ -33,7 +33,7 @@ import importlib
 import math
 import warnings
 from collections import deque
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -41,7 +41,7 @@ from core.fossen import SONAR_LEVER_ARM
 from core.messages import SonarDetection, SonarFrame, WallTruth
 from numba import njit
 
-from sim.dynamics import (ACTUATED, B_TAU, HULL_STATIONS, P_VC, VehicleModel, J1,
+from sim.dynamics import (ACTUATED, B_DTMS, B_TAU, HULL_STATIONS, P_VC, VehicleModel, J1,
                           near_obstacle_nb, rk4_ticks_nb)
 from sim.sensors import sensor_ticks_nb
 from sim.params import make_params
@@ -185,6 +185,193 @@ def step_ticks_nb(cmd, buf, Wv, k0, n, faces, posts, rows, dt_ms, st, sched, noi
         return done, near, failed, -1, 0, -1
     i, m, short = sensor_ticks_nb(rows, k0 + 1, dt_ms, st, sched, noise, out, 0, 0)
     return done, near, failed, i, m, short
+
+
+@njit(cache=True)
+def hold_command_nb(cmd, armed, X, Y, Z, N):  # pragma: no cover - compiled
+    """:meth:`Simulator.set_tau`'s rule on a command already checked (4 finite numbers, N
+    and N m): armed, it waits in ``cmd`` (:data:`_C_IN`, :data:`_C_NEW`) to be clipped and
+    held by the next step (:func:`clip_command_nb`); disarmed, the held command is zero and
+    nothing saturated or waits. Called by set_tau (as Python, ``py_func``) and by the
+    stretch's :func:`send_tau_nb`: the one rule."""
+    if not armed:
+        cmd[_C_NEW:_C_SIZE] = 0.0             # held zero, nothing saturated
+        return
+    cmd[_C_IN] = X
+    cmd[_C_IN + 1] = Y
+    cmd[_C_IN + 2] = Z
+    cmd[_C_IN + 3] = N
+    cmd[_C_NEW] = 1.0
+
+
+_hold_command = hold_command_nb.py_func
+
+
+# ------------------------------------------------------------------------------------ the stretch
+# The simulator's side of a lockstep stretch (docs/PERFORMANCE.md, session 13): a control
+# period's physics ticks with the held command, its sensors' rows and the next command, as
+# compiled calls on the simulator's own arrays (:class:`SimKit`), between the events that
+# need Python (a sonar capture or delivery, a contact, a fault's change).
+
+#: the kit's control array (:attr:`SimKit.ctl`, float64): the tick counter k, the physics
+#: ticks a control period, armed (1.0/0.0), the next sonar capture ms (inf: none), the first
+#: pending delivery ms (inf: none), the stop time s (a period ending at or after it is not
+#: run: a fault's next change; -inf once the kit is ended), the periods done, the rows of the
+#: last, the log's rows used, then the snapshot a period restores when it breaks (the state
+#: (19), tau6 (6), the command (:data:`_C_SIZE`), the sensors' st and schedule)
+(_K_K, _K_N, _K_ARMED, _K_CAP_MS, _K_DUE_MS, _K_STOP_T, _K_PERIODS, _K_M, _K_LOG,
+ _K_SNAP) = range(10)
+#: the codes of :func:`sim_tick_nb` and :func:`send_tau_nb` (< 0: nothing changed, the
+#: driver steps that period in Python: ``SimLink.advance`` / ``SimLink.send_tau``)
+SIM_SONAR = -1      # a sonar frame captured or delivered in the period (the frame ticks: Python)
+SIM_STOP = -2       # the period ends at or after the kit's stop time (a fault's change; ended kit)
+SIM_NEAR = -3       # a tick comes within reach of an obstacle (its contact resolved in Python)
+SIM_FAILED = -4     # a step would leave the valid range (Python raises its error)
+SIM_SHORT = -5      # a sensor's noise rows, the caller's rows or the kit's log too short
+SIM_TAU = -6        # send_tau_nb: not 4 finite numbers (set_tau raises its ValueError)
+#: the control periods a kit is made for by default (its sensors' noise drawn ahead and its
+#: log's room: :meth:`Simulator.stretch_kit`)
+STRETCH_PERIODS = 64
+#: the link's device index of the commands' times in the kit's log (sim.link.DEVICES'
+#: "thrusters"; the sensors' rows carry their own, sim.sensors.SENSORS' order)
+_LOG_THRUSTERS = 5
+
+
+class SimKit(NamedTuple):
+    """The simulator's arrays a stretch works on (:meth:`Simulator.stretch_kit`), the
+    simulator's own but ``ctl`` (:data:`_K_K` ...), ``states`` (its per-period scratch) and
+    ``log`` ((cap, 2): each row's device and time, s, the rows' and the commands', for the
+    link's health: :meth:`sim.link.SimLink.note_stretch`)."""
+
+    ctl: np.ndarray
+    cmd: np.ndarray
+    buf: np.ndarray
+    Wv: np.ndarray
+    faces: np.ndarray
+    posts: np.ndarray
+    st: np.ndarray
+    sched: np.ndarray
+    noise: np.ndarray
+    states: np.ndarray
+    log: np.ndarray
+
+
+@njit(cache=True)
+def _kit_snapshot(sk, save):  # pragma: no cover - compiled
+    """What a period changes saved (``save``) into the kit's snapshot, or restored from it:
+    the vehicle's state and tau6, the command, the sensors' st and schedule."""
+    ctl, buf, cmd, st, sched = sk.ctl, sk.buf, sk.cmd, sk.st, sk.sched
+    j = _K_SNAP
+    for i in range(B_TAU + 6):                # the state (19) and tau6 (6): buf's first items
+        if save:
+            ctl[j] = buf[i]
+        else:
+            buf[i] = ctl[j]
+        j += 1
+    for i in range(cmd.shape[0]):
+        if save:
+            ctl[j] = cmd[i]
+        else:
+            cmd[i] = ctl[j]
+        j += 1
+    for i in range(st.shape[0]):
+        if save:
+            ctl[j] = st[i]
+        else:
+            st[i] = ctl[j]
+        j += 1
+    for a in range(sched.shape[0]):
+        for b in range(sched.shape[1]):
+            if save:
+                ctl[j] = sched[a, b]
+            else:
+                sched[a, b] = np.int64(ctl[j])
+            j += 1
+
+
+@njit(cache=True)
+def sim_tick_nb(sk, rows):  # pragma: no cover - compiled
+    """One control period of the simulator in a stretch, exactly as ``SimLink.advance``
+    (:meth:`Simulator.step` of the period's physics ticks) and ``SimLink.poll`` leave it,
+    on the kit's arrays (:class:`SimKit`): the held command (disarmed: zero; a command
+    waiting clipped and held, :func:`clip_command_nb`), the ticks (:func:`sim.dynamics.
+    rk4_ticks_nb`), the sensors' rows of the ticks (:func:`sim.sensors.sensor_ticks_nb`,
+    the columns of ``sim.sensors._ROW``) written to ``rows[:m]``, and their devices and
+    times into the kit's log (the link's health: :meth:`sim.link.SimLink.note_stretch`).
+
+    Returns
+    -------
+    int
+        m >= 0, the rows written; or a code < 0 (:data:`SIM_SONAR` ...) having changed
+        nothing (the state, command, sensors and log as before the call): the driver then
+        steps that period in Python (``SimLink.note_stretch``, then ``SimLink.advance``).
+    """
+    ctl, cmd, buf = sk.ctl, sk.cmd, sk.buf
+    k = np.int64(ctl[_K_K])
+    n = np.int64(ctl[_K_N])
+    dt_ms = np.int64(buf[B_DTMS])
+    t_last = (k + n) * dt_ms                  # the period's last tick, ms
+    # a capture or a delivery in the period: Simulator.step's _after_ticks (Python)
+    if not (t_last < ctl[_K_CAP_MS] - 1e-9 and t_last < ctl[_K_DUE_MS]):
+        return SIM_SONAR
+    if not t_last / 1000.0 < ctl[_K_STOP_T]:
+        return SIM_STOP
+    if rows.shape[1] != 8:                    # (sim.sensors._ROW)
+        return SIM_SHORT
+    _kit_snapshot(sk, True)
+    tau6 = buf[B_TAU:B_TAU + 6]
+    if ctl[_K_ARMED] == 0.0:                  # (Simulator.step disarmed: zero, nothing waits)
+        tau6[:] = 0.0
+        cmd[_C_NEW] = 0.0
+    if cmd[_C_NEW] != 0.0:
+        clip_command_nb(cmd, tau6)
+    states = sk.states
+    done, near, failed = rk4_ticks_nb(buf, sk.Wv, k, n, sk.faces, sk.posts, states)
+    if done != n or near or failed:
+        _kit_snapshot(sk, False)
+        return SIM_FAILED if failed else SIM_NEAR
+    i, m, short = sensor_ticks_nb(states, k + 1, dt_ms, sk.st, sk.sched, sk.noise, rows, 0, 0)
+    log = sk.log
+    L = np.int64(ctl[_K_LOG])
+    if short >= 0 or L + m + 1 > log.shape[0]:   # (room kept for the period's command)
+        _kit_snapshot(sk, False)
+        return SIM_SHORT
+    for r in range(m):
+        log[L + r, 0] = rows[r, 0]
+        log[L + r, 1] = rows[r, 1]
+    ctl[_K_LOG] = L + m
+    ctl[_K_K] = k + n
+    ctl[_K_PERIODS] += 1.0
+    ctl[_K_M] = m
+    return m
+
+
+@njit(cache=True)
+def send_tau_nb(sk, tau):  # pragma: no cover - compiled
+    """``SimLink.send_tau(tau)`` in a stretch: the command X, Y, Z (N), N (N m), ``tau``
+    (4,) float64, checked (4 finite numbers) and held as :meth:`Simulator.set_tau` holds it
+    (:func:`hold_command_nb`, the one rule), its time (the simulator's now) into the kit's
+    log (the link's commands' times). Returns 0, or :data:`SIM_TAU` (not finite) /
+    :data:`SIM_SHORT` (the log full) having changed nothing."""
+    X, Y, Z, N = tau[0], tau[1], tau[2], tau[3]
+    if not math.isfinite(X + Y + Z + N):      # (set_tau's test; a finite overflow passes)
+        if not (math.isfinite(X) and math.isfinite(Y) and math.isfinite(Z) and math.isfinite(N)):
+            return SIM_TAU
+    ctl, log = sk.ctl, sk.log
+    L = np.int64(ctl[_K_LOG])
+    if L >= log.shape[0]:
+        return SIM_SHORT
+    hold_command_nb(sk.cmd, ctl[_K_ARMED] != 0.0, X, Y, Z, N)
+    log[L, 0] = _LOG_THRUSTERS
+    log[L, 1] = np.int64(ctl[_K_K]) * np.int64(sk.buf[B_DTMS]) / 1000.0   # (VehicleModel.t)
+    ctl[_K_LOG] = L + 1
+    return 0
+
+
+@njit(cache=True)
+def kit_time_nb(sk):  # pragma: no cover - compiled
+    """The simulator's time in a stretch, s (``SimLink.now``: k dt_ms / 1000)."""
+    return np.int64(sk.ctl[_K_K]) * np.int64(sk.buf[B_DTMS]) / 1000.0
 
 
 def _vec(name: str, v: Any, n: int) -> np.ndarray:
@@ -498,17 +685,12 @@ class Simulator:
                 X, Y, Z, N = _floats4(v)      # its ValueError
         else:
             X, Y, Z, N = _floats4(tau4)
-        cmd = self._cmd
+        # the command waits in cmd (hold_command_nb, the stretch's rule too): clip_command_nb
+        # clips and holds it, in the compiled step before its ticks (step_ticks_nb) or here
+        # with the thrusters' shape or a fault
+        _hold_command(self._cmd, self._armed, X, Y, Z, N)
         if not self._armed:
-            cmd[_C_NEW:] = 0.0                # held zero, nothing saturated
             return
-        # the command waits in cmd: clip_command_nb clips and holds it, in the compiled step
-        # before its ticks (step_ticks_nb) or here with the thrusters' shape or a fault
-        cmd[_C_IN] = X
-        cmd[_C_IN + 1] = Y
-        cmd[_C_IN + 2] = Z
-        cmd[_C_IN + 3] = N
-        cmd[_C_NEW] = 1.0
         if not self._thr_ideal or self._thr_fault is not None:
             self._settle()
 
@@ -745,3 +927,109 @@ class Simulator:
         measurement time (sonar frames: capture time; they arrive ``latency_s`` later)."""
         out, self._out = self._out, []
         return out
+
+    # ------------------------------------------------------------------ the stretch
+    def stretch_kit(self, n: int, stop_t: float = math.inf,
+                    periods: int = STRETCH_PERIODS) -> SimKit | None:
+        """The arrays for a stretch of control periods of ``n`` physics ticks each
+        (:func:`sim_tick_nb`, :func:`send_tau_nb`), or None where a stretch is not exact:
+        no sensors, a scanning sonar, thrusters not ideal or a thruster fault (the shaped
+        command is Python's, :meth:`_settle`), the depth port's wave head
+        (``SensorConfig.depth_wave_pressure``: Python per sample).
+
+        The kit works on the simulator's own arrays from now until :meth:`end_stretch`
+        (``SimLink.note_stretch``), which puts the tick counter and the rest of the
+        simulator's Python state as the per-period path leaves them; in between nothing
+        else may step or command the simulator. Its sensors' noise is drawn ahead here for
+        ``periods`` periods (:meth:`sim.sensors.SensorSuite.draw_ahead`) and its log holds
+        that many periods' rows and commands (a period past it returns
+        :data:`SIM_SHORT`). A period ending at or after ``stop_t`` (s) returns
+        :data:`SIM_STOP` (a fault's next change: ``SimLink.stretch_kit``).
+
+        Parameters
+        ----------
+        n : int
+            Physics ticks a control period, >= 1.
+        stop_t : float
+            The kit's stop time, s.
+        periods : int
+            The periods the kit is made for, >= 1.
+        """
+        sensors = self.sensors
+        if (sensors is None or self.scanner is not None or not self._thr_ideal
+                or self._thr_fault is not None):
+            return None
+        if sensors._world is not self.world:
+            sensors.set_world(self.world)
+        if sensors._head:
+            return None
+        n, periods = int(n), int(periods)
+        if n < 1 or periods < 1:
+            raise ValueError(f"stretch_kit: n={n} and periods={periods} must be >= 1")
+        faces, posts = self._obstacle_rows()
+        rows = self._rows
+        if rows.shape[0] < n:
+            rows = self._rows = np.empty((n, 12))
+        states = rows if rows.shape[0] == n else rows[:n]
+        span_ms = periods * n * self.dt_ms
+        sensors.draw_ahead(span_ms)
+        sched = sensors._sched
+        per = sum(n * self.dt_ms // int(p) + 1 for p in sched[:, 0].tolist() if p)
+        st = sensors._st
+        ctl = np.empty(_K_SNAP + B_TAU + 6 + _C_SIZE + st.shape[0] + sched.size)
+        ctl[_K_K], ctl[_K_N], ctl[_K_ARMED] = self._model.k, n, float(self._armed)
+        ctl[_K_CAP_MS] = self._next_capture_ms if self.sonar is not None else math.inf
+        pending = self._pending
+        ctl[_K_DUE_MS] = pending[0][0] if pending else math.inf
+        ctl[_K_STOP_T] = stop_t
+        ctl[_K_PERIODS] = ctl[_K_M] = ctl[_K_LOG] = 0.0
+        model = self._model
+        return SimKit(ctl, self._cmd, model._buf, model.Wv, faces, posts, st, sched,
+                      sensors._noise, states, np.empty((periods * (per + 1), 2)))
+
+    def stretch_bound(self, period: float) -> int:
+        """The control periods of ``period`` s from now that a stretch may run before the
+        next sonar capture or delivery (the frame ticks stay Python: :meth:`_after_ticks`),
+        as :func:`sim_tick_nb` judges each; 0 with a scanning sonar or no sensors, a large
+        number (2**31) with no sonar."""
+        n = round(period * 1000.0 / self.dt_ms)
+        if self.scanner is not None or self.sensors is None or n < 1:
+            return 0
+        limit = math.inf
+        if self.sonar is not None:
+            limit = self._next_capture_ms - 1e-9
+        if self._pending:
+            limit = min(limit, self._pending[0][0])
+        return _periods_before(self._model.k, n, self.dt_ms, limit)
+
+    def end_stretch(self, sk: SimKit) -> np.ndarray:
+        """A stretch's end (or break) on the kit ``sk``: the simulator's Python state as the
+        per-period path leaves it (the tick counter, no contact after a period done, the
+        sensors' rows of the last period); the kit is ended (every later period returns
+        :data:`SIM_STOP`). Returns the kit's log rows ((L, 2): device, time s) for the
+        link's health, and empties it."""
+        ctl = sk.ctl
+        if ctl[_K_PERIODS]:
+            self._model.k = int(ctl[_K_K])
+            self._in_contact = False
+            self.sensors._m = int(ctl[_K_M])
+            ctl[_K_PERIODS] = 0.0
+        ctl[_K_STOP_T] = -math.inf
+        L = int(ctl[_K_LOG])
+        ctl[_K_LOG] = 0.0
+        return sk.log[:L]
+
+
+def _periods_before(k: int, n: int, dt_ms: int, limit: float) -> int:
+    """The periods j = 1, 2, ... of ``n`` ticks from tick ``k`` whose last tick's time
+    ``(k + j n) dt_ms`` (ms) is before ``limit`` (ms), counted while they are (2**31 for
+    an infinite limit)."""
+    if limit == math.inf:
+        return 2 ** 31
+    step = n * dt_ms
+    j = max(0, int((limit - k * dt_ms) // step))
+    while j > 0 and not (k + j * n) * dt_ms < limit:
+        j -= 1
+    while (k + (j + 1) * n) * dt_ms < limit:
+        j += 1
+    return j

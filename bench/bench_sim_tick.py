@@ -1,0 +1,132 @@
+"""The simulator's side of a lockstep stretch: CPU us per 50 Hz control period, the kit's
+compiled calls against ``SimLink.advance`` + ``poll`` + ``send_tau``, paired in one process.
+
+Run: ``PYTHONPATH=$PWD .venv/bin/python bench/bench_sim_tick.py [--scenario paper-calm]
+[--fidelity fix] [--periods 2000] [--repeats 5]``.
+
+Two simulators of the same run (``sim.scenario.build``, seed 3, armed) are stepped with the
+same command (backing off the wall and swaying along it, a few newtons: no contact), in alternating blocks of
+``--periods`` periods, each block's CPU time (``time.process_time``) divided by its periods:
+
+* ``python``:  ``link.advance(0.02)``, ``link.poll()``, ``link.send_tau(tau)`` a period;
+* ``kit``:     ``sim_tick_nb(kit, rows)`` + ``send_tau_nb(kit, tau)`` a period from a Python
+  loop, the kit made (``link.stretch_kit``) and ended (``link.note_stretch``) a stretch, a
+  stretch as long as ``link.stretch_bound`` allows (at most 12 periods: the engine's 4 Hz
+  health check bounds a stretch there); a period the kit refuses (a sonar capture or
+  delivery) the Python way, as a driver does, and counted in the kit's figure;
+* ``compiled``: the kit's calls from one compiled loop a stretch (what a driver's njit loop
+  pays), the rest as ``kit``.
+
+The medians (and spread) of the blocks are printed; the machine is shared, so the figures are
+the pairs' ratios more than their values.
+"""
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+from numba import njit
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from sim.scenario import build, load_scenario  # noqa: E402
+from sim.simulator import send_tau_nb, sim_tick_nb  # noqa: E402
+
+PERIOD = 0.02
+#: the longest stretch: the engine's health check every 0.25 s (12.5 periods)
+STRETCH = 12
+TAU = np.array([-2.0, 1.0, 1.0, 0.0])
+
+
+@njit(cache=False)
+def _stretch_nb(kit, rows, tau, n):  # pragma: no cover - compiled
+    """Up to ``n`` periods of the kit from one compiled call; the periods done."""
+    for j in range(n):
+        m = sim_tick_nb(kit, rows)
+        if m < 0:
+            return j
+        send_tau_nb(kit, tau)
+    return n
+
+
+def _python(link, periods: int) -> None:
+    advance, poll, send = link.advance, link.poll, link.send_tau
+    for _ in range(periods):
+        advance(PERIOD)
+        poll()
+        send(TAU)
+
+
+def _kit(link, periods: int, rows: np.ndarray, compiled: bool) -> int:
+    """``periods`` periods in stretches; returns those the kit ran."""
+    done = ran = 0
+    while done < periods:
+        bound = min(STRETCH, periods - done, link.stretch_bound(PERIOD))
+        kit = link.stretch_kit(PERIOD) if bound else None
+        if kit is None:
+            _python(link, 1)
+            done += 1
+            continue
+        if compiled:
+            j = _stretch_nb(kit, rows, TAU, bound)
+        else:
+            j = 0
+            while j < bound:
+                if sim_tick_nb(kit, rows) < 0:
+                    break
+                send_tau_nb(kit, TAU)
+                j += 1
+        link.note_stretch(kit)
+        done += j
+        ran += j
+        if j < bound:
+            _python(link, 1)
+            done += 1
+    return ran
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scenario", default="paper-calm")
+    ap.add_argument("--fidelity", default="fix", choices=("fix", "image"))
+    ap.add_argument("--periods", type=int, default=2000)
+    ap.add_argument("--repeats", type=int, default=5)
+    a = ap.parse_args()
+    links = {}
+    for name in ("python", "kit", "compiled"):
+        sim, link, _ = build(load_scenario(a.scenario), 3, fidelity=a.fidelity)
+        sim.arm()
+        links[name] = link
+    rows = np.empty((64, 8))
+    for name, link in links.items():          # warm: the kernels loaded, the first frames
+        _python(link, 50) if name == "python" else _kit(link, 50, rows, name == "compiled")
+    us: dict[str, list[float]] = {k: [] for k in links}
+    share = []
+    for _ in range(a.repeats):
+        for name, link in links.items():
+            c0 = time.process_time()
+            if name == "python":
+                _python(link, a.periods)
+            else:
+                ran = _kit(link, a.periods, rows, name == "compiled")
+                if name == "kit":
+                    share.append(ran / a.periods)
+            us[name].append((time.process_time() - c0) / a.periods * 1e6)
+    sims = [link.sim for link in links.values()]
+    same = all(s.state.tolist() == sims[0].state.tolist() for s in sims)
+    print(f"{a.scenario} at {a.fidelity} fidelity, {a.repeats} x {a.periods} periods each way, "
+          f"the kit's share of periods {statistics.median(share):.3f}; the three runs' states "
+          f"{'equal' if same else 'DIFFER'} at the end")
+    base = statistics.median(us["python"])
+    for name, v in us.items():
+        med = statistics.median(v)
+        print(f"  {name:9s} {med:6.2f} us CPU a period (blocks {min(v):.2f}-{max(v):.2f})"
+              f"  {base / med:5.2f}x the python path")
+
+
+if __name__ == "__main__":
+    main()

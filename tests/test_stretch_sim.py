@@ -1,0 +1,242 @@
+"""The simulator's side of the lockstep stretch (docs/PERFORMANCE.md, session 13): a control
+period run as compiled calls on the simulator's own arrays (sim.simulator.sim_tick_nb,
+send_tau_nb, the link's note_stretch) is the period that ``SimLink.advance`` + ``poll`` +
+``send_tau`` run, bit for bit: the vehicle's state, the samples (values and order) and the
+link's health, through a current, waves, fault windows, sonar captures and a contact with
+the wall; and a period the kit cannot run exactly returns a code having changed nothing."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from sim.link import SimLink
+from sim.scenario import PAPER_WAVES, build, parse_scenario
+from sim.simulator import (SIM_NEAR, SIM_SONAR, SIM_STOP, SIM_TAU, kit_time_nb, send_tau_nb,
+                           sim_tick_nb)
+
+PERIOD = 0.02
+#: paper-waves 1.2 m from the wall in a 0.08 m/s current, a weak surge thruster over
+#: [1.13, 1.73) s, the DVL's lock lost over [2.27, 2.67) s re-armed 0.5 s after, a current
+#: surge over [3.07, 3.47) s (starts off the sonar's captures and the periods' grid)
+TEXT = PAPER_WAVES.replace("x = 4.0", "x = 1.2").replace("psi_deg = 25.0", "psi_deg = 10.0") + """
+[current]
+speed_mps = 0.08
+direction_deg = 120.0
+
+[[faults]]
+kind = "thruster"
+axis = "X"
+mode = "weak"
+gain = 0.5
+start_s = 1.13
+duration_s = 0.6
+
+[[faults]]
+kind = "dvl_lock_loss"
+start_s = 2.27
+duration_s = 0.4
+rearm_after_s = 0.5
+
+[[faults]]
+kind = "current_surge"
+speed_mps = 0.2
+direction_deg = 30.0
+start_s = 3.07
+duration_s = 0.4
+"""
+
+TEXT_NO_REARM = TEXT.replace("rearm_after_s = 0.5\n", "")
+
+
+def _build(text: str = TEXT, fidelity: str = "fix"):
+    sim, link, _ = build(parse_scenario(text, "t", "t.toml"), 3, fidelity=fidelity)
+    sim.arm()
+    return sim, link
+
+
+def _command(k: int) -> np.ndarray:
+    """Tick k's command: a surge into the wall past tau_max (clipped, saturated), a sway,
+    heave and yaw that turn over."""
+    return np.array([55.0 + 10.0 * math.sin(0.05 * k), 3.0 * math.sin(0.11 * k),
+                     5.0 * math.cos(0.07 * k), 0.3 * math.sin(0.03 * k)])
+
+
+def _health(link: SimLink) -> dict:
+    return {k: (h.rate_hz, h.age_s, h.stale, h.connected, h.decode_errors, h.detail)
+            for k, h in link.health().items()}
+
+
+def _times(link: SimLink) -> list:
+    """The link's counted times by device (the logical rows), its newest and flags."""
+    rows = link._rows
+    return ([link._times_buf[d, rows[d, 0]:rows[d, 1]].tolist() for d in range(rows.shape[0])],
+            link._newest.tolist(), rows[:, 2:].tolist())
+
+
+def _python_tick(link: SimLink, k: int) -> list:
+    link.advance(PERIOD)
+    samples = link.poll()
+    link.send_tau(_command(k))
+    return samples
+
+
+def _run_both(ticks: int, text: str = TEXT, fidelity: str = "fix", bounded: bool = True):
+    """The same run stepped both ways, compared every tick; returns what the stretches did.
+    ``bounded``: each stretch as long as the link's bound, else until the kit refuses."""
+    ref_sim, ref = _build(text, fidelity)
+    sim, link = _build(text, fidelity)
+    rows = np.empty((64, 8))
+    codes: dict[int, int] = {}
+    stretched = 0
+    k = 0
+
+    def check(samples, got_state) -> None:
+        want = _python_tick(ref, k)
+        assert got_state == ref_sim.state.tolist(), f"tick {k}"
+        # (repr: every float's bits, a NaN equal to a NaN; the detections' arrays compared whole)
+        assert [repr(s) for s in samples] == [repr(s) for s in want], f"tick {k}"
+
+    while k < ticks:
+        bound = min(link.stretch_bound(PERIOD), ticks - k) if bounded else ticks - k
+        kit = link.stretch_kit(PERIOD) if bound else None
+        if kit is None:
+            samples = _python_tick(link, k)
+            check(samples, sim.state.tolist())
+            k += 1
+            continue
+        j = 0
+        while j < bound:
+            m = sim_tick_nb(kit, rows)
+            if m < 0:
+                codes[m] = codes.get(m, 0) + 1
+                break
+            samples = sim.sensors.rows_samples(rows, m)
+            t = kit_time_nb(kit)
+            assert send_tau_nb(kit, _command(k)) == 0
+            check(samples, sim.state_view.tolist())
+            assert t == ref_sim.t
+            k += 1
+            j += 1
+        stretched += j
+        link.note_stretch(kit)
+        assert sim.k == ref_sim.k and sim.t == ref_sim.t
+        assert _health(link) == _health(ref), f"tick {k}"
+        assert _times(link) == _times(ref)
+        if j < bound and k < ticks:      # the kit's refused period: the Python way
+            samples = _python_tick(link, k)
+            check(samples, sim.state.tolist())
+            k += 1
+    assert sim.contacts == ref_sim.contacts and sim.contact_ticks == ref_sim.contact_ticks
+    assert sim.tau_command.tolist() == ref_sim.tau_command.tolist()
+    assert sim.saturated.tolist() == ref_sim.saturated.tolist()
+    assert _health(link) == _health(ref)
+    assert link.faults.stats == ref.faults.stats
+    return stretched, codes, sim
+
+
+@pytest.mark.parametrize("bounded", [True, False], ids=["bounded", "until-refused"])
+def test_a_stretch_is_the_per_period_path_through_a_current_waves_faults_sonar_and_a_wall_contact(bounded):
+    """250 periods (5 s) of paper-waves at fix fidelity 1.2 m from the wall, driven into it
+    past tau_max in a current, through a thruster fault, a DVL lock loss and a current
+    surge: every period's state and samples and the link's health at each stretch's end are
+    the per-period path's. With the link's bound the kit runs every period it is given
+    but those that come near the wall; without, it refuses the sonar's captures and deliveries, the faults' starts and the
+    wall's contacts itself, and those go the Python way."""
+    stretched, codes, sim = _run_both(250, TEXT_NO_REARM, bounded=bounded)
+    assert sim.contacts, "the vehicle reached the wall"
+    if bounded:                          # (a contact is no event known ahead)
+        assert set(codes) == {SIM_NEAR}
+    else:
+        assert codes.get(SIM_NEAR, 0) >= 1 and codes.get(SIM_SONAR, 0) >= 8
+        assert codes.get(SIM_STOP, 0) >= 2
+    assert stretched > 100
+
+
+def test_a_stretch_with_the_dvls_re_arm_window_open_is_the_per_period_path():
+    """The DVL's fault re-armed 0.5 s after it clears: the operator's window (from 3.1 s)
+    is not quiet, its periods go the Python way, equal all the same."""
+    stretched, codes, sim = _run_both(200)
+    assert 50 < stretched < 150
+
+
+def test_a_period_near_the_wall_returns_a_code_and_changes_nothing():
+    """A kit's period that brings the hull within reach of the wall returns SIM_NEAR with the
+    state, command, sensors and the kit's log as they were; the Python period then resolves
+    the contact."""
+    sim, link = _build(TEXT.replace("x = 1.2", "x = 0.62").replace("[[faults]]", "[[x]]", 0))
+    rows = np.empty((64, 8))
+    for k in range(400):
+        kit = link.stretch_kit(PERIOD)
+        if kit is None:
+            _python_tick(link, k)
+            continue
+        before = (sim.state.tolist(), kit.cmd.tolist(), kit.st.tolist(), kit.sched.tolist(),
+                  kit.ctl[:9].tolist(), kit.buf.tolist()[:25])
+        m = sim_tick_nb(kit, rows)
+        if m == SIM_NEAR:
+            after = (sim.state.tolist(), kit.cmd.tolist(), kit.st.tolist(), kit.sched.tolist(),
+                     kit.ctl[:9].tolist(), kit.buf.tolist()[:25])
+            assert after == before
+            link.note_stretch(kit)
+            n_contacts = sim.contact_ticks
+            _python_tick(link, k)
+            assert sim.contact_ticks >= n_contacts
+            return
+        if m < 0:
+            link.note_stretch(kit)
+            _python_tick(link, k)
+            continue
+        send_tau_nb(kit, _command(k))
+        link.note_stretch(kit)
+    pytest.fail("the vehicle never came near the wall")
+
+
+def test_a_non_finite_command_is_refused_by_send_tau_nb_and_the_command_kept():
+    """send_tau_nb refuses a NaN or an infinity (SIM_TAU) leaving the held command and the
+    log as they were, as set_tau refuses it (ValueError, the previous command in force); a
+    sum that overflows of 4 finite numbers passes, as in set_tau."""
+    sim, link = _build()
+    link.advance(PERIOD)
+    kit = link.stretch_kit(PERIOD)
+    assert kit is not None
+    before = (kit.cmd.tolist(), kit.ctl[:9].tolist())
+    for bad in ([math.nan, 0, 0, 0], [0, 0, math.inf, 0], [0, 0, 0, -math.inf]):
+        assert send_tau_nb(kit, np.array(bad, float)) == SIM_TAU
+        with pytest.raises(ValueError):
+            sim.set_tau(np.array(bad, float))
+    assert (kit.cmd.tolist(), kit.ctl[:9].tolist()) == before
+    assert send_tau_nb(kit, np.array([1e308, 1e308, 0.0, 0.0])) == 0
+
+
+def test_an_active_fault_gives_no_kit_and_a_quiet_injector_bounds_the_stretch_by_its_next_start():
+    """Before the first step (the injector's vehicle faults not yet set) and while a fault
+    is active the link gives no kit; a quiet injector bounds the stretch at the last period
+    ending before the next start (1.13 s: the period ending at 1.12 s), and the periods
+    after the thruster fault's end wait for its end set on the simulator; the DVL's re-arm
+    window ([3.17, 13.17) s) is not quiet."""
+    sim, link = _build()
+    inj = link.faults
+    assert inj.quiet_until(0.0) == 0.0 and link.stretch_kit(PERIOD) is None
+    _python_tick(link, 0)                 # (the injector's first before_step)
+    assert inj.quiet_until(sim.t) == 1.13
+    # the frame captured at 0 s delivered at 0.2 s: the periods ending at 0.04 ... 0.18 s
+    assert sim._pending[0][0] == 200 and sim.stretch_bound(PERIOD) == 8
+    assert link.stretch_bound(PERIOD) == 8
+    sim._pending.clear()                            # (as if no frame were due)
+    sim._next_capture_ms = math.inf
+    assert link.stretch_bound(PERIOD) == 55         # 0.02 + 55 x 0.02 = 1.12 s
+    assert [inj.quiet_until(t) for t in (1.2, 1.8, 2.3, 3.0, 3.2, 14.0)] == [
+        1.2, 2.27, 2.3, 3.07, 3.2, math.inf]
+    k = 1
+    while sim.t < 1.14:
+        _python_tick(link, k)
+        k += 1
+    assert link.stretch_kit(PERIOD) is None and link.stretch_bound(PERIOD) == 0
+    while sim.t < 1.74:                  # the period from 1.72 s: its before_step at 1.72 s
+        _python_tick(link, k)
+        k += 1
+    assert sim._thr_fault is not None and link.stretch_kit(PERIOD) is None  # ended at 1.73 s
+    _python_tick(link, k)                # before_step(1.74): the fault cleared
+    assert sim._thr_fault is None and link.stretch_kit(PERIOD) is not None
