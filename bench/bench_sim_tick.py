@@ -2,7 +2,7 @@
 compiled calls against ``SimLink.advance`` + ``poll`` + ``send_tau``, paired in one process.
 
 Run: ``PYTHONPATH=$PWD .venv/bin/python bench/bench_sim_tick.py [--scenario paper-calm]
-[--fidelity fix] [--periods 2000] [--repeats 5]``.
+[--fidelity fix] [--periods 2000] [--repeats 5] [--no-sonar]``.
 
 Two simulators of the same run (``sim.scenario.build``, seed 3, armed) are stepped with the
 same command (backing off the wall and swaying along it, a few newtons: no contact), in alternating blocks of
@@ -17,7 +17,8 @@ same command (backing off the wall and swaying along it, a few newtons: no conta
 * ``compiled``: the kit's calls from one compiled loop a stretch (what a driver's njit loop
   pays), the rest as ``kit``.
 
-The medians (and spread) of the blocks are printed; the machine is shared, so the figures are
+``--no-sonar`` takes the sonar's captures out (every period then a quiet one: the kit's own
+cost against the per-period path's). The medians (and spread) of the blocks are printed; the machine is shared, so the figures are
 the pairs' ratios more than their values.
 """
 from __future__ import annotations
@@ -95,11 +96,16 @@ def main() -> None:
     ap.add_argument("--fidelity", default="fix", choices=("fix", "image"))
     ap.add_argument("--periods", type=int, default=2000)
     ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--no-sonar", action="store_true",
+                    help="no sonar capture or delivery (the quiet periods alone: every period a kit's)")
     a = ap.parse_args()
     links = {}
     for name in ("python", "kit", "compiled"):
         sim, link, _ = build(load_scenario(a.scenario), 3, fidelity=a.fidelity)
         sim.arm()
+        if a.no_sonar:
+            sim._next_capture_ms = float("inf")
+            sim._pending.clear()
         links[name] = link
     rows = np.empty((64, 8))
     for name, link in links.items():          # warm: the kernels loaded, the first frames
@@ -118,7 +124,7 @@ def main() -> None:
             us[name].append((time.process_time() - c0) / a.periods * 1e6)
     sims = [link.sim for link in links.values()]
     same = all(s.state.tolist() == sims[0].state.tolist() for s in sims)
-    print(f"{a.scenario} at {a.fidelity} fidelity, {a.repeats} x {a.periods} periods each way, "
+    print(f"{a.scenario} at {a.fidelity} fidelity{' without sonar' if a.no_sonar else ''}, {a.repeats} x {a.periods} periods each way, "
           f"the kit's share of periods {statistics.median(share):.3f}; the three runs' states "
           f"{'equal' if same else 'DIFFER'} at the end")
     base = statistics.median(us["python"])

@@ -158,6 +158,15 @@ def count_times_nb(t, dev, times, rows, newest, measure, cutoff, now, span, rate
     return held
 
 
+@njit(cache=True)
+def count_log_nb(log, times, rows, newest, rate_age):  # pragma: no cover - compiled
+    """A stretch's log ((L, 2): each row's device and time s, :func:`sim.simulator.
+    sim_tick_nb`'s and :func:`sim.simulator.send_tau_nb`'s) counted as :func:`count_times_nb`
+    counts times (no window cut): returns its count."""
+    return count_times_nb(log[:, 1].copy(), log[:, 0].astype(np.intp), times, rows, newest,
+                          False, 0.0, 0.0, 0.0, rate_age)
+
+
 class SimLink:
     """A :class:`core.link.Link` onto a :class:`~sim.simulator.Simulator`.
 
@@ -303,18 +312,15 @@ class SimLink:
         path leaves it (:meth:`sim.simulator.Simulator.end_stretch`; the kit ended), and
         the kit's log (its periods' rows' devices and times, its commands' times) counted
         for :meth:`health` as :meth:`poll` and :meth:`send_tau` would have left them
-        (:func:`count_times_nb`, after every batch left from before the stretch, which
+        (:func:`count_log_nb`, after every batch left from before the stretch, which
         :meth:`stretch_kit` counted; a batch since, of a Python period, after them)."""
         log = self.sim.end_stretch(kit)
         m = log.shape[0]
         if not m:
             return
-        t = log[:, 1].copy()
-        dev = log[:, 0].astype(np.intp)
         if self._held + m > self._times_buf.shape[1]:
             self._grow(self._held + m)
-        held = count_times_nb(t, dev, self._times_buf, self._rows, self._newest, False, 0.0,
-                              0.0, 0.0, self._rate_age)
+        held = count_log_nb(log, self._times_buf, self._rows, self._newest, self._rate_age)
         if held < 0:
             raise RuntimeError(f"link health: a device's row of times is full "
                                f"({self._times_buf.shape[1]} times; not widened for {m} new)")

@@ -622,14 +622,11 @@ class SensorSuite:
         of that long (:func:`sim.simulator.sim_tick_nb`) never runs out. The same rows in the
         same order as drawn when short (each sensor's own generator, a fixed share of its
         stream a sample): only when they are drawn differs."""
-        sched = self._sched
-        for j in range(4):
-            p, width = int(sched[j, _PERIOD]), int(sched[j, _WIDTH])
-            if p == 0:
-                continue
-            need = (span_ms // p + 2) * width
-            while sched[j, _END] - sched[j, _POS] < need:
-                self._draw(j)
+        for j, (p, _, pos, end, width) in enumerate(self._sched.tolist()):
+            if p and end - pos < (span_ms // p + 2) * width:
+                need = (span_ms // p + 2) * width
+                while self._sched[j, _END] - self._sched[j, _POS] < need:
+                    self._draw(j)
 
     def _depth_with_head(self, r: list[float]) -> DepthSample:
         """A depth row left without its noise: the waves' dynamic head added, then the noise."""

@@ -33,7 +33,7 @@ import importlib
 import math
 import warnings
 from collections import deque
-from typing import Any, NamedTuple
+from typing import Any
 
 import numpy as np
 
@@ -213,14 +213,20 @@ _hold_command = hold_command_nb.py_func
 # compiled calls on the simulator's own arrays (:class:`SimKit`), between the events that
 # need Python (a sonar capture or delivery, a contact, a fault's change).
 
-#: the kit's control array (:attr:`SimKit.ctl`, float64): the tick counter k, the physics
-#: ticks a control period, armed (1.0/0.0), the next sonar capture ms (inf: none), the first
-#: pending delivery ms (inf: none), the stop time s (a period ending at or after it is not
-#: run: a fault's next change; -inf once the kit is ended), the periods done, the rows of the
-#: last, the log's rows used, then the snapshot a period restores when it breaks (the state
-#: (19), tau6 (6), the command (:data:`_C_SIZE`), the sensors' st and schedule)
+#: the kit's own array (its first item, float64): the tick counter k, the physics ticks a
+#: control period, armed (1.0/0.0), the next sonar capture ms (inf: none), the first pending
+#: delivery ms (inf: none), the stop time s (a period ending at or after it is not run: a
+#: fault's next change; -inf once the kit is ended), the periods done, the rows of the last,
+#: the log's rows used; where the copies of the wave table (its rows), the faces and posts
+#: (their rows), the period's states ((n, 12) scratch) and the log ((cap, 2): each row's
+#: device and time s, the sensors' rows' and the commands', for the link's health,
+#: :meth:`sim.link.SimLink.note_stretch`; its rows) are in it; then the snapshot a period
+#: restores when it breaks (the state (19), tau6 (6), the command, the sensors' st and
+#: schedule), then those copies, the states and the log: one array, not six (a compiled
+#: call's dispatch types each array it is given, ~0.3 us each)
 (_K_K, _K_N, _K_ARMED, _K_CAP_MS, _K_DUE_MS, _K_STOP_T, _K_PERIODS, _K_M, _K_LOG,
- _K_SNAP) = range(10)
+ _K_WV, _K_NWV, _K_FACES, _K_NFACES, _K_POSTS, _K_NPOSTS, _K_STATES, _K_LOGAT, _K_LOGCAP,
+ _K_SNAP) = range(19)
 #: the codes of :func:`sim_tick_nb` and :func:`send_tau_nb` (< 0: nothing changed, the
 #: driver steps that period in Python: ``SimLink.advance`` / ``SimLink.send_tau``)
 SIM_SONAR = -1      # a sonar frame captured or delivered in the period (the frame ticks: Python)
@@ -237,30 +243,42 @@ STRETCH_PERIODS = 64
 _LOG_THRUSTERS = 5
 
 
-class SimKit(NamedTuple):
-    """The simulator's arrays a stretch works on (:meth:`Simulator.stretch_kit`), the
-    simulator's own but ``ctl`` (:data:`_K_K` ...), ``states`` (its per-period scratch) and
-    ``log`` ((cap, 2): each row's device and time, s, the rows' and the commands', for the
-    link's health: :meth:`sim.link.SimLink.note_stretch`)."""
+#: the stretch's kit (:meth:`Simulator.stretch_kit`): a plain tuple of arrays (numba types
+#: a tuple of arrays from its fingerprint, ~3x faster a call than a NamedTuple's), at these
+#: places: the kit's own array (:data:`_K_K` ...), the simulator's command (:data:`_C_IN`
+#: ...), the vehicle's buffer (:mod:`sim.dynamics`' ``B_X`` ...), the sensors' st, schedule
+#: and noise (:mod:`sim.sensors`)
+SK_CTL, SK_CMD, SK_BUF, SK_ST, SK_SCHED, SK_NOISE = range(6)
+SimKit = tuple
 
-    ctl: np.ndarray
-    cmd: np.ndarray
-    buf: np.ndarray
-    Wv: np.ndarray
-    faces: np.ndarray
-    posts: np.ndarray
-    st: np.ndarray
-    sched: np.ndarray
-    noise: np.ndarray
-    states: np.ndarray
-    log: np.ndarray
+
+@njit(cache=True)
+def _kit_parts(ctl):  # pragma: no cover - compiled
+    """The kit's wave table (nw, 6), faces (F, 5), posts (P, 3), states (n, 12) and log
+    (cap, 2): views of its own array (:data:`_K_WV` ...)."""
+    a = np.int64(ctl[_K_WV])
+    nw = np.int64(ctl[_K_NWV])
+    Wv = ctl[a:a + 6 * nw].reshape((nw, 6))
+    a = np.int64(ctl[_K_FACES])
+    nf = np.int64(ctl[_K_NFACES])
+    faces = ctl[a:a + 5 * nf].reshape((nf, 5))
+    a = np.int64(ctl[_K_POSTS])
+    npo = np.int64(ctl[_K_NPOSTS])
+    posts = ctl[a:a + 3 * npo].reshape((npo, 3))
+    a = np.int64(ctl[_K_STATES])
+    n = np.int64(ctl[_K_N])
+    states = ctl[a:a + 12 * n].reshape((n, 12))
+    a = np.int64(ctl[_K_LOGAT])
+    cap = np.int64(ctl[_K_LOGCAP])
+    log = ctl[a:a + 2 * cap].reshape((cap, 2))
+    return Wv, faces, posts, states, log
 
 
 @njit(cache=True)
 def _kit_snapshot(sk, save):  # pragma: no cover - compiled
     """What a period changes saved (``save``) into the kit's snapshot, or restored from it:
     the vehicle's state and tau6, the command, the sensors' st and schedule."""
-    ctl, buf, cmd, st, sched = sk.ctl, sk.buf, sk.cmd, sk.st, sk.sched
+    ctl, buf, cmd, st, sched = sk[SK_CTL], sk[SK_BUF], sk[SK_CMD], sk[SK_ST], sk[SK_SCHED]
     j = _K_SNAP
     for i in range(B_TAU + 6):                # the state (19) and tau6 (6): buf's first items
         if save:
@@ -306,7 +324,7 @@ def sim_tick_nb(sk, rows):  # pragma: no cover - compiled
         nothing (the state, command, sensors and log as before the call): the driver then
         steps that period in Python (``SimLink.note_stretch``, then ``SimLink.advance``).
     """
-    ctl, cmd, buf = sk.ctl, sk.cmd, sk.buf
+    ctl, cmd, buf = sk[SK_CTL], sk[SK_CMD], sk[SK_BUF]
     k = np.int64(ctl[_K_K])
     n = np.int64(ctl[_K_N])
     dt_ms = np.int64(buf[B_DTMS])
@@ -325,13 +343,12 @@ def sim_tick_nb(sk, rows):  # pragma: no cover - compiled
         cmd[_C_NEW] = 0.0
     if cmd[_C_NEW] != 0.0:
         clip_command_nb(cmd, tau6)
-    states = sk.states
-    done, near, failed = rk4_ticks_nb(buf, sk.Wv, k, n, sk.faces, sk.posts, states)
+    Wv, faces, posts, states, log = _kit_parts(ctl)
+    done, near, failed = rk4_ticks_nb(buf, Wv, k, n, faces, posts, states)
     if done != n or near or failed:
         _kit_snapshot(sk, False)
         return SIM_FAILED if failed else SIM_NEAR
-    i, m, short = sensor_ticks_nb(states, k + 1, dt_ms, sk.st, sk.sched, sk.noise, rows, 0, 0)
-    log = sk.log
+    i, m, short = sensor_ticks_nb(states, k + 1, dt_ms, sk[SK_ST], sk[SK_SCHED], sk[SK_NOISE], rows, 0, 0)
     L = np.int64(ctl[_K_LOG])
     if short >= 0 or L + m + 1 > log.shape[0]:   # (room kept for the period's command)
         _kit_snapshot(sk, False)
@@ -357,13 +374,14 @@ def send_tau_nb(sk, tau):  # pragma: no cover - compiled
     if not math.isfinite(X + Y + Z + N):      # (set_tau's test; a finite overflow passes)
         if not (math.isfinite(X) and math.isfinite(Y) and math.isfinite(Z) and math.isfinite(N)):
             return SIM_TAU
-    ctl, log = sk.ctl, sk.log
+    ctl = sk[SK_CTL]
     L = np.int64(ctl[_K_LOG])
-    if L >= log.shape[0]:
+    if L >= np.int64(ctl[_K_LOGCAP]):
         return SIM_SHORT
-    hold_command_nb(sk.cmd, ctl[_K_ARMED] != 0.0, X, Y, Z, N)
+    log = _kit_parts(ctl)[4]
+    hold_command_nb(sk[SK_CMD], ctl[_K_ARMED] != 0.0, X, Y, Z, N)
     log[L, 0] = _LOG_THRUSTERS
-    log[L, 1] = np.int64(ctl[_K_K]) * np.int64(sk.buf[B_DTMS]) / 1000.0   # (VehicleModel.t)
+    log[L, 1] = np.int64(ctl[_K_K]) * np.int64(sk[SK_BUF][B_DTMS]) / 1000.0   # (VehicleModel.t)
     ctl[_K_LOG] = L + 1
     return 0
 
@@ -371,7 +389,7 @@ def send_tau_nb(sk, tau):  # pragma: no cover - compiled
 @njit(cache=True)
 def kit_time_nb(sk):  # pragma: no cover - compiled
     """The simulator's time in a stretch, s (``SimLink.now``: k dt_ms / 1000)."""
-    return np.int64(sk.ctl[_K_K]) * np.int64(sk.buf[B_DTMS]) / 1000.0
+    return np.int64(sk[SK_CTL][_K_K]) * np.int64(sk[SK_BUF][B_DTMS]) / 1000.0
 
 
 def _vec(name: str, v: Any, n: int) -> np.ndarray:
@@ -509,6 +527,12 @@ class Simulator:
         self._current0 = world.current.velocity_ned()
         self._obstacles = _obstacles(world, self.hull_radius_m, self.hull_half_axis_m)
         self._rows = np.empty((2, 12))      # the states of one step call's ticks
+        #: the stretch's kit made last, its own array and what it was made for (n, periods,
+        #: faces, posts, the wave table: :meth:`stretch_kit`)
+        self._kit: tuple | None = None
+        self._kit_ctl = np.zeros(0)
+        self._kit_key: tuple = (0, 0, None, None, None)
+        self._kit_span_ms = 0
         self._state_view = self._model.x[0:12]
         self._state_view.flags.writeable = False
         self._after_ticks(self._model.k, self._model.x[0:12].reshape(1, 12))
@@ -963,29 +987,47 @@ class Simulator:
             sensors.set_world(self.world)
         if sensors._head:
             return None
-        n, periods = int(n), int(periods)
-        if n < 1 or periods < 1:
-            raise ValueError(f"stretch_kit: n={n} and periods={periods} must be >= 1")
         faces, posts = self._obstacle_rows()
-        rows = self._rows
-        if rows.shape[0] < n:
-            rows = self._rows = np.empty((n, 12))
-        states = rows if rows.shape[0] == n else rows[:n]
-        span_ms = periods * n * self.dt_ms
-        sensors.draw_ahead(span_ms)
-        sched = sensors._sched
-        per = sum(n * self.dt_ms // int(p) + 1 for p in sched[:, 0].tolist() if p)
-        st = sensors._st
-        ctl = np.empty(_K_SNAP + B_TAU + 6 + _C_SIZE + st.shape[0] + sched.size)
-        ctl[_K_K], ctl[_K_N], ctl[_K_ARMED] = self._model.k, n, float(self._armed)
+        key = self._kit_key
+        if (key[0] != n or key[1] != periods or key[2] is not faces or key[3] is not posts
+                or key[4] is not self._model.Wv):
+            n, periods = int(n), int(periods)
+            if n < 1 or periods < 1:
+                raise ValueError(f"stretch_kit: n={n} and periods={periods} must be >= 1")
+            self._kit_arena(n, periods, faces, posts)
+        sensors.draw_ahead(self._kit_span_ms)
+        kit = self._kit
+        if kit is None or kit[SK_NOISE] is not sensors._noise:    # (noise drawn: a new array)
+            kit = self._kit = (self._kit_ctl, self._cmd, self._model._buf, sensors._st,
+                               sensors._sched, sensors._noise)
+        ctl = self._kit_ctl
+        ctl[_K_K] = self._model.k
+        ctl[_K_ARMED] = 1.0 if self._armed else 0.0
         ctl[_K_CAP_MS] = self._next_capture_ms if self.sonar is not None else math.inf
         pending = self._pending
         ctl[_K_DUE_MS] = pending[0][0] if pending else math.inf
         ctl[_K_STOP_T] = stop_t
         ctl[_K_PERIODS] = ctl[_K_M] = ctl[_K_LOG] = 0.0
-        model = self._model
-        return SimKit(ctl, self._cmd, model._buf, model.Wv, faces, posts, st, sched,
-                      sensors._noise, states, np.empty((periods * (per + 1), 2)))
+        return kit
+
+    def _kit_arena(self, n: int, periods: int, faces: np.ndarray, posts: np.ndarray) -> None:
+        """The kit's own array for periods of ``n`` ticks, ``periods`` of them (:data:`_K_K`
+        ...): the wave table, faces and posts copied in, room for the states and the log."""
+        sensors = self.sensors
+        sched, st, Wv = sensors._sched, sensors._st, self._model.Wv
+        per = sum(n * self.dt_ms // int(p) + 1 for p in sched[:, 0].tolist() if p)
+        cap = periods * (per + 1)                # (a period's rows and its command)
+        at = _K_SNAP + B_TAU + 6 + _C_SIZE + st.shape[0] + sched.size
+        parts = [(_K_WV, _K_NWV, Wv), (_K_FACES, _K_NFACES, faces), (_K_POSTS, _K_NPOSTS, posts),
+                 (_K_STATES, _K_N, np.zeros((n, 12))), (_K_LOGAT, _K_LOGCAP, np.zeros((cap, 2)))]
+        ctl = np.zeros(at + sum(p[2].size for p in parts))
+        for where, count, a in parts:
+            ctl[where], ctl[count] = at, a.shape[0]
+            ctl[at:at + a.size] = a.ravel()
+            at += a.size
+        self._kit_ctl, self._kit = ctl, None
+        self._kit_key = (n, periods, faces, posts, Wv)
+        self._kit_span_ms = periods * n * self.dt_ms
 
     def stretch_bound(self, period: float) -> int:
         """The control periods of ``period`` s from now that a stretch may run before the
@@ -1008,7 +1050,7 @@ class Simulator:
         sensors' rows of the last period); the kit is ended (every later period returns
         :data:`SIM_STOP`). Returns the kit's log rows ((L, 2): device, time s) for the
         link's health, and empties it."""
-        ctl = sk.ctl
+        ctl = sk[SK_CTL]
         if ctl[_K_PERIODS]:
             self._model.k = int(ctl[_K_K])
             self._in_contact = False
@@ -1017,7 +1059,8 @@ class Simulator:
         ctl[_K_STOP_T] = -math.inf
         L = int(ctl[_K_LOG])
         ctl[_K_LOG] = 0.0
-        return sk.log[:L]
+        a = int(ctl[_K_LOGAT])
+        return ctl[a:a + 2 * L].reshape(L, 2)
 
 
 def _periods_before(k: int, n: int, dt_ms: int, limit: float) -> int:

@@ -13,8 +13,8 @@ import pytest
 
 from sim.link import SimLink
 from sim.scenario import PAPER_WAVES, build, parse_scenario
-from sim.simulator import (SIM_NEAR, SIM_SONAR, SIM_STOP, SIM_TAU, kit_time_nb, send_tau_nb,
-                           sim_tick_nb)
+from sim.simulator import (SIM_NEAR, SIM_SONAR, SIM_STOP, SIM_TAU, SK_BUF, SK_CMD, SK_CTL, SK_SCHED,
+                           SK_ST, kit_time_nb, send_tau_nb, sim_tick_nb)
 
 PERIOD = 0.02
 #: paper-waves 1.2 m from the wall in a 0.08 m/s current, a weak surge thruster over
@@ -154,6 +154,13 @@ def test_a_stretch_is_the_per_period_path_through_a_current_waves_faults_sonar_a
     assert stretched > 100
 
 
+def test_a_stretch_at_image_fidelity_is_the_per_period_path_its_frames_rendered_the_python_way():
+    """At image fidelity the frames are rendered at capture in the Python periods: 100
+    periods (2 s, 4 frames) both ways equal, the kit refusing each capture and delivery."""
+    stretched, codes, _ = _run_both(100, TEXT_NO_REARM, "image", bounded=False)
+    assert codes.get(SIM_SONAR, 0) >= 4 and stretched > 60
+
+
 def test_a_stretch_with_the_dvls_re_arm_window_open_is_the_per_period_path():
     """The DVL's fault re-armed 0.5 s after it clears: the operator's window (from 3.1 s)
     is not quiet, its periods go the Python way, equal all the same."""
@@ -172,12 +179,12 @@ def test_a_period_near_the_wall_returns_a_code_and_changes_nothing():
         if kit is None:
             _python_tick(link, k)
             continue
-        before = (sim.state.tolist(), kit.cmd.tolist(), kit.st.tolist(), kit.sched.tolist(),
-                  kit.ctl[:9].tolist(), kit.buf.tolist()[:25])
+        before = (sim.state.tolist(), kit[SK_CMD].tolist(), kit[SK_ST].tolist(), kit[SK_SCHED].tolist(),
+                  kit[SK_CTL][:9].tolist(), kit[SK_BUF].tolist()[:25])
         m = sim_tick_nb(kit, rows)
         if m == SIM_NEAR:
-            after = (sim.state.tolist(), kit.cmd.tolist(), kit.st.tolist(), kit.sched.tolist(),
-                     kit.ctl[:9].tolist(), kit.buf.tolist()[:25])
+            after = (sim.state.tolist(), kit[SK_CMD].tolist(), kit[SK_ST].tolist(), kit[SK_SCHED].tolist(),
+                     kit[SK_CTL][:9].tolist(), kit[SK_BUF].tolist()[:25])
             assert after == before
             link.note_stretch(kit)
             n_contacts = sim.contact_ticks
@@ -201,12 +208,12 @@ def test_a_non_finite_command_is_refused_by_send_tau_nb_and_the_command_kept():
     link.advance(PERIOD)
     kit = link.stretch_kit(PERIOD)
     assert kit is not None
-    before = (kit.cmd.tolist(), kit.ctl[:9].tolist())
+    before = (kit[SK_CMD].tolist(), kit[SK_CTL][:9].tolist())
     for bad in ([math.nan, 0, 0, 0], [0, 0, math.inf, 0], [0, 0, 0, -math.inf]):
         assert send_tau_nb(kit, np.array(bad, float)) == SIM_TAU
         with pytest.raises(ValueError):
             sim.set_tau(np.array(bad, float))
-    assert (kit.cmd.tolist(), kit.ctl[:9].tolist()) == before
+    assert (kit[SK_CMD].tolist(), kit[SK_CTL][:9].tolist()) == before
     assert send_tau_nb(kit, np.array([1e308, 1e308, 0.0, 0.0])) == 0
 
 

@@ -51,6 +51,18 @@ def warm_laws() -> None:
     true_wall_state(np.zeros(6), np.zeros(6), Wall())
 
 
+def warm_stretch_sim(link) -> None:
+    """The simulator's stretch kernels (sim.simulator.sim_tick_nb, send_tau_nb, kit_time_nb;
+    sim.link.count_log_nb) on a kit of the link's, as a stretch calls them."""
+    from sim.simulator import kit_time_nb, send_tau_nb, sim_tick_nb
+    kit = link.stretch_kit(0.02)
+    if kit is not None:
+        sim_tick_nb(kit, np.empty((64, 8)))
+        kit_time_nb(kit)
+        send_tau_nb(kit, np.zeros(4))
+        link.note_stretch(kit)
+
+
 def main() -> None:
     t0 = time.perf_counter()
     sim, link, cfg = build(load_scenario("paper-waves"), 1)
@@ -66,6 +78,7 @@ def main() -> None:
     sim.arm()
     sim.set_tau(np.zeros(4))
     sim.tau_command                # the command's clip called on its own (Simulator._settle)
+    warm_stretch_sim(link)
     warm_laws()
     print(f"warm_numba: kernels compiled or loaded from the cache in {time.perf_counter() - t0:.1f} s")
 
