@@ -262,7 +262,9 @@ class SimLink:
     def stretch_kit(self, period: float, periods: int = STRETCH_PERIODS) -> SimKit | None:
         """The simulator's kit for a stretch of control periods of ``period`` s
         (:meth:`sim.simulator.Simulator.stretch_kit`: :func:`sim.simulator.sim_tick_nb`,
-        :func:`sim.simulator.send_tau_nb`), or None: the link closed, a fault injector not
+        :func:`sim.simulator.send_tau_nb`), or None: the link closed, samples waiting to be
+        polled (the simulator's made before the kit, or handed back, :meth:`hand_rows`: their
+        poll comes first), a fault injector not
         quiet now (:meth:`sim.faults.FaultInjector.quiet_until`), or no stretch on the
         simulator. The kit stops before a period that reaches the injector's next change.
         The times not yet counted for health are counted first (the kit's are counted
@@ -271,7 +273,7 @@ class SimLink:
         Between this call and :meth:`note_stretch` the driver steps the simulator only
         through the kit; at a period the kit refuses (a code < 0) it calls note_stretch,
         then :meth:`advance` (and the engine's tick) in Python."""
-        if self._closed:
+        if self._closed or self._queue or self.sim._out:   # (samples waiting: polled first)
             return None
         n = self._advance_n[1] if period == self._advance_n[0] else self._ticks_of(period)
         stop = math.inf
@@ -332,7 +334,7 @@ class SimLink:
         (:meth:`sim.sensors.SensorSuite.rows_samples`, through the fault filter as
         :meth:`advance` passes them), waiting in the link's queue for the next poll; their
         times are the kit's log's (:meth:`note_stretch`), not counted again."""
-        samples = self.sim.sensors.rows_samples(rows, m)
+        samples = self.sim.sensors.rows_samples(rows, m, False)    # (depth rows finished)
         if self.faults is not None and samples:
             samples = self.faults.filter(samples)
         self._queue.extend(samples)

@@ -52,6 +52,7 @@ from core.fossen import J1_rows_nb, wrap
 from core.messages import AttitudeSample, DepthSample, DvlSample, GyroSample, Sample, slot_maker
 from core.validate import ParameterError, bounded, flag, number, vector
 from sim.dynamics import wrap_nb
+from sim.waves import wave_pressure_head_nb
 from sim.world import World
 
 #: the samples' makers: ``GyroSample(t, r, valid)`` etc., every field positional, in about half
@@ -564,12 +565,16 @@ class SensorSuite:
         self._m = m
         return self.rows_samples(out, m)
 
-    def rows_samples(self, out: np.ndarray, m: int) -> list[Sample]:
+    def rows_samples(self, out: np.ndarray, m: int, head: bool | None = None) -> list[Sample]:
         """The sample objects of the rows ``out[:m]`` (:func:`sensor_ticks_nb`'s, the columns
         of :data:`_ROW`), in their order: :meth:`samples_after`'s, and a stretch's broken
-        tick's (:meth:`sim.link.SimLink.hand_rows`)."""
+        tick's (:meth:`sim.link.SimLink.hand_rows`). ``head``: whether the depth rows are
+        left without the waves' dynamic head (:meth:`_depth_with_head`); None: as this
+        suite's rows are (a stretch's kit gives them finished: False)."""
         samples: list[Sample] = []
-        append, head = samples.append, self._head
+        append = samples.append
+        if head is None:
+            head = self._head
         for r in out[:m].tolist():              # the sample objects of the rows
             j = r[0]
             if j == 1.0:
@@ -645,7 +650,20 @@ class SensorSuite:
 
     def _wave_pressure_head(self, t: float, x: float, y: float, z: float, world: World) -> float:
         """Linear-wave dynamic pressure / (rho g) at the port (NED x, y m, depth z m) at time t
-        s, m (Airy, finite depth)."""
+        s, m (Airy, finite depth): :func:`sim.waves.wave_pressure_head_nb` of the world's
+        waves (:meth:`head_components`), the compiled rule a stretch's period calls too."""
+        c = self.head_components(world)
+        return wave_pressure_head_nb(t, x, y, z, c.table(), float(c.depth_m))
+
+    def head_components(self, world: World):
+        """The realised wave components of ``world.waves`` whose dynamic head the depth port
+        reads (kept while the world's waves are the same object).
+
+        Raises
+        ------
+        ValueError
+            When the field cannot be realised without a generator (a JonswapSea with no seed).
+        """
         if self._waves_key is not world.waves:
             waves = world.waves
             try:
@@ -653,16 +671,7 @@ class SensorSuite:
             except ValueError as e:
                 raise ValueError(f"SensorConfig.depth_wave_pressure: {e}") from None
             self._waves_key, self._waves = waves, comps
-        c = self._waves
-        if len(c.amp) == 0:
-            return 0.0
-        zz = max(z, 0.0)
-        h = float(c.depth_m)
-        xh = x * np.cos(c.beta) + y * np.sin(c.beta)
-        chi = c.k * xh + c.phase - c.omega * t
-        # cosh(k (h - z)) / cosh(k h), overflow-free
-        f = (np.exp(-c.k * zz) + np.exp(-c.k * (2.0 * h - zz))) / (1.0 + np.exp(-2.0 * c.k * h))
-        return float(np.sum(c.amp * f * np.cos(chi)))
+        return self._waves
 
 
 # ---------------------------------------------------------------------------------------------

@@ -43,9 +43,9 @@ from numba import njit
 
 from sim.dynamics import (ACTUATED, B_DTMS, B_TAU, HULL_STATIONS, P_VC, VehicleModel, J1,
                           near_obstacle_nb, rk4_ticks_nb)
-from sim.sensors import sensor_ticks_nb
+from sim.sensors import _DEPTH_SD, _HEAD, depth_reading_nb, sensor_ticks_nb
 from sim.params import make_params
-from sim.waves import WaveComponents
+from sim.waves import WaveComponents, wave_pressure_head_nb
 from sim.world import HULL_HALF_AXIS_M, HULL_RADIUS_M, World, _face, hull_contact
 
 RNG_STREAMS = ("waves", "sonar", "navigation", "scatter", "outliers")
@@ -220,13 +220,15 @@ _hold_command = hold_command_nb.py_func
 #: the log's rows used; where the copies of the wave table (its rows), the faces and posts
 #: (their rows), the period's states ((n, 12) scratch) and the log ((cap, 2): each row's
 #: device and time s, the sensors' rows' and the commands', for the link's health,
-#: :meth:`sim.link.SimLink.note_stretch`; its rows) are in it; then the snapshot a period
+#: :meth:`sim.link.SimLink.note_stretch`; its rows) are in it, and the depth port's wave
+#: components (their table, its rows, their water depth m; none without the port's wave
+#: head: ``SensorConfig.depth_wave_pressure``); then the snapshot a period
 #: restores when it breaks (the state (19), tau6 (6), the command, the sensors' st and
 #: schedule), then those copies, the states and the log: one array, not six (a compiled
 #: call's dispatch types each array it is given, ~0.3 us each)
 (_K_K, _K_N, _K_ARMED, _K_CAP_MS, _K_DUE_MS, _K_STOP_T, _K_PERIODS, _K_M, _K_LOG,
  _K_WV, _K_NWV, _K_FACES, _K_NFACES, _K_POSTS, _K_NPOSTS, _K_STATES, _K_LOGAT, _K_LOGCAP,
- _K_SNAP) = range(19)
+ _K_HEAD, _K_NHEAD, _K_HEAD_H, _K_SNAP) = range(22)
 #: the codes of :func:`sim_tick_nb` and :func:`send_tau_nb` (< 0: nothing changed, the
 #: driver steps that period in Python: ``SimLink.advance`` / ``SimLink.send_tau``)
 SIM_SONAR = -1      # a sonar frame captured or delivered in the period (the frame ticks: Python)
@@ -272,6 +274,14 @@ def _kit_parts(ctl):  # pragma: no cover - compiled
     cap = np.int64(ctl[_K_LOGCAP])
     log = ctl[a:a + 2 * cap].reshape((cap, 2))
     return Wv, faces, posts, states, log
+
+
+@njit(cache=True)
+def _kit_head(ctl):  # pragma: no cover - compiled
+    """The depth port's wave components (nh, 6) in the kit's own array (:data:`_K_HEAD`)."""
+    a = np.int64(ctl[_K_HEAD])
+    nh = np.int64(ctl[_K_NHEAD])
+    return ctl[a:a + 6 * nh].reshape((nh, 6))
 
 
 @njit(cache=True)
@@ -353,6 +363,14 @@ def sim_tick_nb(sk, rows):  # pragma: no cover - compiled
     if short >= 0 or L + m + 1 > log.shape[0]:   # (room kept for the period's command)
         _kit_snapshot(sk, False)
         return SIM_SHORT
+    st = sk[SK_ST]
+    if st[_HEAD] != 0.0:                      # the depth rows left without the wave head
+        W, h, sd = _kit_head(ctl), ctl[_K_HEAD_H], st[_DEPTH_SD]
+        for r in range(m):
+            if rows[r, 0] == 3.0:             # (SensorSuite._depth_with_head's rule)
+                z = rows[r, 2] + wave_pressure_head_nb(rows[r, 1], rows[r, 4], rows[r, 5],
+                                                       rows[r, 2], W, h)
+                rows[r, 2] = depth_reading_nb(z, sd, rows[r, 3])
     for r in range(m):
         log[L + r, 0] = rows[r, 0]
         log[L + r, 1] = rows[r, 1]
@@ -528,10 +546,10 @@ class Simulator:
         self._obstacles = _obstacles(world, self.hull_radius_m, self.hull_half_axis_m)
         self._rows = np.empty((2, 12))      # the states of one step call's ticks
         #: the stretch's kit made last, its own array and what it was made for (n, periods,
-        #: faces, posts, the wave table: :meth:`stretch_kit`)
+        #: faces, posts, the wave table, the depth port's wave components: :meth:`stretch_kit`)
         self._kit: tuple | None = None
         self._kit_ctl = np.zeros(0)
-        self._kit_key: tuple = (0, 0, None, None, None)
+        self._kit_key: tuple = (0, 0, None, None, None, None)
         self._kit_span_ms = 0
         self._state_view = self._model.x[0:12]
         self._state_view.flags.writeable = False
@@ -958,8 +976,11 @@ class Simulator:
         """The arrays for a stretch of control periods of ``n`` physics ticks each
         (:func:`sim_tick_nb`, :func:`send_tau_nb`), or None where a stretch is not exact:
         no sensors, a scanning sonar, thrusters not ideal or a thruster fault (the shaped
-        command is Python's, :meth:`_settle`), the depth port's wave head
-        (``SensorConfig.depth_wave_pressure``: Python per sample).
+        command is Python's, :meth:`_settle`), a depth port's wave head of waves that cannot
+        be realised (the per-period path raises its error). The depth port's wave head
+        (``SensorConfig.depth_wave_pressure``) is added in the kit's period as
+        :meth:`sim.sensors.SensorSuite._depth_with_head` adds it (the one compiled rule,
+        :func:`sim.waves.wave_pressure_head_nb`): a kit's depth rows are finished readings.
 
         The kit works on the simulator's own arrays from now until :meth:`end_stretch`
         (``SimLink.note_stretch``), which puts the tick counter and the rest of the
@@ -985,16 +1006,20 @@ class Simulator:
             return None
         if sensors._world is not self.world:
             sensors.set_world(self.world)
+        head = None
         if sensors._head:
-            return None
+            try:
+                head = sensors.head_components(self.world)
+            except ValueError:                # (the per-period path raises it at its sample)
+                return None
         faces, posts = self._obstacle_rows()
         key = self._kit_key
         if (key[0] != n or key[1] != periods or key[2] is not faces or key[3] is not posts
-                or key[4] is not self._model.Wv):
+                or key[4] is not self._model.Wv or key[5] is not head):
             n, periods = int(n), int(periods)
             if n < 1 or periods < 1:
                 raise ValueError(f"stretch_kit: n={n} and periods={periods} must be >= 1")
-            self._kit_arena(n, periods, faces, posts)
+            self._kit_arena(n, periods, faces, posts, head)
         sensors.draw_ahead(self._kit_span_ms)
         kit = self._kit
         if kit is None or kit[SK_NOISE] is not sensors._noise:    # (noise drawn: a new array)
@@ -1010,23 +1035,27 @@ class Simulator:
         ctl[_K_PERIODS] = ctl[_K_M] = ctl[_K_LOG] = 0.0
         return kit
 
-    def _kit_arena(self, n: int, periods: int, faces: np.ndarray, posts: np.ndarray) -> None:
+    def _kit_arena(self, n: int, periods: int, faces: np.ndarray, posts: np.ndarray,
+                   head: WaveComponents | None) -> None:
         """The kit's own array for periods of ``n`` ticks, ``periods`` of them (:data:`_K_K`
-        ...): the wave table, faces and posts copied in, room for the states and the log."""
+        ...): the wave table, faces, posts and the depth port's wave components (``head``)
+        copied in, room for the states and the log."""
         sensors = self.sensors
         sched, st, Wv = sensors._sched, sensors._st, self._model.Wv
         per = sum(n * self.dt_ms // int(p) + 1 for p in sched[:, 0].tolist() if p)
         cap = periods * (per + 1)                # (a period's rows and its command)
         at = _K_SNAP + B_TAU + 6 + _C_SIZE + st.shape[0] + sched.size
         parts = [(_K_WV, _K_NWV, Wv), (_K_FACES, _K_NFACES, faces), (_K_POSTS, _K_NPOSTS, posts),
-                 (_K_STATES, _K_N, np.zeros((n, 12))), (_K_LOGAT, _K_LOGCAP, np.zeros((cap, 2)))]
+                 (_K_STATES, _K_N, np.zeros((n, 12))), (_K_LOGAT, _K_LOGCAP, np.zeros((cap, 2))),
+                 (_K_HEAD, _K_NHEAD, np.zeros((0, 6)) if head is None else head.table())]
         ctl = np.zeros(at + sum(p[2].size for p in parts))
         for where, count, a in parts:
             ctl[where], ctl[count] = at, a.shape[0]
             ctl[at:at + a.size] = a.ravel()
             at += a.size
+        ctl[_K_HEAD_H] = math.nan if head is None else float(head.depth_m)
         self._kit_ctl, self._kit = ctl, None
-        self._kit_key = (n, periods, faces, posts, Wv)
+        self._kit_key = (n, periods, faces, posts, Wv, head)
         self._kit_span_ms = periods * n * self.dt_ms
 
     def stretch_bound(self, period: float) -> int:

@@ -150,6 +150,102 @@ def wave_kinematics_moving_nb(t, x, y, z, vx, vy, vz, W, h, u, a, ac):
 
 
 @njit(cache=True)
+def numpy_sum_nb(a):  # pragma: no cover - compiled
+    """``np.sum(a)`` of a 1-D float64 array to the last bit: numpy's ``add.reduce`` starts
+    from its identity 0.0 and adds the pairwise sum of the items (numpy's
+    ``pairwise_sum``: a block of up to 128 items as :func:`_block_sum_nb`; a longer run
+    split in two halves, the first a multiple of 8, each summed so and the two added),
+    the halving walked here with a stack (numba's cache does not take a recursive
+    function)."""
+    n = a.shape[0]
+    if n <= 128:
+        return 0.0 + _block_sum_nb(a, 0, n)
+    lo_s = np.empty(64, np.int64)         # the runs to sum: start, length, stage (0: neither
+    n_s = np.empty(64, np.int64)          # half summed yet, 1: the first, 2: both)
+    st_s = np.empty(64, np.int64)
+    vals = np.empty(64)                   # the sums of the halves done, in order
+    sp, vp = 1, 0
+    lo_s[0], n_s[0], st_s[0] = 0, n, 0
+    while sp:
+        lo, m, stage = lo_s[sp - 1], n_s[sp - 1], st_s[sp - 1]
+        if m <= 128:
+            sp -= 1
+            vals[vp] = _block_sum_nb(a, lo, m)
+            vp += 1
+            continue
+        m2 = m // 2
+        m2 -= m2 % 8
+        if stage == 0:
+            st_s[sp - 1] = 1
+            lo_s[sp], n_s[sp], st_s[sp] = lo, m2, 0
+            sp += 1
+        elif stage == 1:
+            st_s[sp - 1] = 2
+            lo_s[sp], n_s[sp], st_s[sp] = lo + m2, m - m2, 0
+            sp += 1
+        else:
+            sp -= 1
+            vp -= 1
+            vals[vp - 1] = vals[vp - 1] + vals[vp]
+    return 0.0 + vals[0]
+
+
+@njit(cache=True)
+def _block_sum_nb(a, lo, n):  # pragma: no cover - compiled
+    """numpy's pairwise sum of a block ``a[lo:lo + n]``, n <= 128: below 8 items one after
+    the other from 0.0; else eight running sums a stride of 8 apart, added ((r0 + r1) +
+    (r2 + r3)) + ((r4 + r5) + (r6 + r7)), then the rest one by one."""
+    if n < 8:
+        res = 0.0
+        for i in range(n):
+            res += a[lo + i]
+        return res
+    r0, r1, r2, r3 = a[lo], a[lo + 1], a[lo + 2], a[lo + 3]
+    r4, r5, r6, r7 = a[lo + 4], a[lo + 5], a[lo + 6], a[lo + 7]
+    i = 8
+    while i < n - n % 8:
+        j = lo + i
+        r0 += a[j]
+        r1 += a[j + 1]
+        r2 += a[j + 2]
+        r3 += a[j + 3]
+        r4 += a[j + 4]
+        r5 += a[j + 5]
+        r6 += a[j + 6]
+        r7 += a[j + 7]
+        i += 8
+    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while i < n:
+        res += a[lo + i]
+        i += 1
+    return res
+
+
+@njit(cache=True)
+def wave_pressure_head_nb(t, x, y, z, W, h):  # pragma: no cover - compiled
+    """Linear-wave dynamic pressure / (rho g) at a point (NED x, y m, depth z m) at time t s,
+    m (Airy, finite depth ``h`` m), of the components ``W`` (:meth:`WaveComponents.table`):
+    ``sum a cosh(k (h - z)) / cosh(k h) cos(chi)``, chi = k (x cos beta + y sin beta) +
+    phase - omega t, the depth taken as 0 above the surface, the cosh ratio written
+    overflow-free, (exp(-k z) + exp(-k (2 h - z))) / (1 + exp(-2 k h)). The depth port's
+    reading under waves (:class:`sim.sensors.SensorConfig` ``depth_wave_pressure``), each
+    component's term as numpy's element-wise ufuncs give it and their sum as ``np.sum``
+    (:func:`numpy_sum_nb`)."""
+    n = W.shape[0]
+    if n == 0:
+        return 0.0
+    zz = 0.0 if 0.0 > z else z             # (Python's max(z, 0.0), NaN kept)
+    terms = np.empty(n)
+    for i in range(n):
+        k = W[i, K]
+        xh = x * W[i, COSB] + y * W[i, SINB]
+        chi = k * xh + W[i, PHASE] - W[i, OMEGA] * t
+        f = (math.exp(-k * zz) + math.exp(-k * (2.0 * h - zz))) / (1.0 + math.exp(-2.0 * k * h))
+        terms[i] = W[i, A] * f * math.cos(chi)
+    return numpy_sum_nb(terms)
+
+
+@njit(cache=True)
 def wave_kinematics_nb(t, x, y, z, W, h, u, a):
     """Airy velocity ``u`` (m/s) and local acceleration ``a`` (m/s^2), NED, at a fixed point.
 

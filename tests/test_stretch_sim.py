@@ -12,9 +12,12 @@ import numpy as np
 import pytest
 
 from sim.link import SimLink
+from sim.params import make_params
 from sim.scenario import PAPER_WAVES, build, parse_scenario
 from sim.simulator import (SIM_NEAR, SIM_SONAR, SIM_STOP, SIM_TAU, SK_BUF, SK_CMD, SK_CTL, SK_SCHED,
-                           SK_ST, kit_time_nb, send_tau_nb, sim_tick_nb)
+                           SK_ST, Simulator, kit_time_nb, send_tau_nb, sim_tick_nb)
+from sim.waves import ReflectedSea, RegularWave, medium_jonswap, numpy_sum_nb, wave_pressure_head_nb
+from sim.world import Current, Wall, World
 
 PERIOD = 0.02
 #: paper-waves 1.2 m from the wall in a 0.08 m/s current, a weak surge thruster over
@@ -82,11 +85,15 @@ def _python_tick(link: SimLink, k: int) -> list:
     return samples
 
 
-def _run_both(ticks: int, text: str = TEXT, fidelity: str = "fix", bounded: bool = True):
+def _run_both(ticks: int, text: str = TEXT, fidelity: str = "fix", bounded: bool = True,
+              make=None):
     """The same run stepped both ways, compared every tick; returns what the stretches did.
-    ``bounded``: each stretch as long as the link's bound, else until the kit refuses."""
-    ref_sim, ref = _build(text, fidelity)
-    sim, link = _build(text, fidelity)
+    ``bounded``: each stretch as long as the link's bound, else until the kit refuses;
+    ``make``: the (simulator, link) builder (else the scenario ``text``'s). Each period's
+    samples the kit's way are its rows handed to the link (``hand_rows``) and polled."""
+    make = make or (lambda: _build(text, fidelity))
+    ref_sim, ref = make()
+    sim, link = make()
     rows = np.empty((64, 8))
     codes: dict[int, int] = {}
     stretched = 0
@@ -112,7 +119,8 @@ def _run_both(ticks: int, text: str = TEXT, fidelity: str = "fix", bounded: bool
             if m < 0:
                 codes[m] = codes.get(m, 0) + 1
                 break
-            samples = sim.sensors.rows_samples(rows, m)
+            link.hand_rows(rows, m)          # (as an engine's broken tick takes them)
+            samples = link.poll()
             t = kit_time_nb(kit)
             assert send_tau_nb(kit, _command(k)) == 0
             check(samples, sim.state_view.tolist())
@@ -132,7 +140,8 @@ def _run_both(ticks: int, text: str = TEXT, fidelity: str = "fix", bounded: bool
     assert sim.tau_command.tolist() == ref_sim.tau_command.tolist()
     assert sim.saturated.tolist() == ref_sim.saturated.tolist()
     assert _health(link) == _health(ref)
-    assert link.faults.stats == ref.faults.stats
+    if link.faults is not None:
+        assert link.faults.stats == ref.faults.stats
     return stretched, codes, sim
 
 
@@ -159,6 +168,48 @@ def test_a_stretch_at_image_fidelity_is_the_per_period_path_its_frames_rendered_
     periods (2 s, 4 frames) both ways equal, the kit refusing each capture and delivery."""
     stretched, codes, _ = _run_both(100, TEXT_NO_REARM, "image", bounded=False)
     assert codes.get(SIM_SONAR, 0) >= 4 and stretched > 60
+
+
+@pytest.mark.parametrize("sea", ["regular", "jonswap"])
+def test_a_stretch_with_the_depth_ports_wave_head_is_the_per_period_path(sea):
+    """The depth port reading the waves' dynamic pressure (depth_wave_pressure): the kit adds
+    the head to its depth rows by the compiled rule the per-period path calls
+    (sim.waves.wave_pressure_head_nb), every reading equal over 150 periods in a regular
+    wave and a 150-component JONSWAP sea."""
+    waves = RegularWave(0.3, 2.0, 20.0) if sea == "regular" else medium_jonswap(20.0, seed=4)
+
+    def make():
+        world = World(walls=(Wall(),), waves=waves, current=Current(0.05, 60.0))
+        sim = Simulator(make_params({}), world, [-3.0, 0.0, 0.6, 0.0, 0.0, 0.0], np.zeros(6), 7,
+                        sensors_config={"depth_wave_pressure": True}, fidelity="fix")
+        sim.arm()
+        return sim, SimLink(sim)
+
+    stretched, codes, sim = _run_both(150, make=make)
+    assert sim.sensors._head and stretched > 120
+
+
+def test_the_compiled_wave_head_is_the_numpy_rule_bit_for_bit():
+    """The depth port's wave head compiled (sim.waves.wave_pressure_head_nb) is the numpy
+    expression it replaced (written here as the reference: the element-wise terms, np.sum)
+    at 3000 random points and times of a regular wave, a reflected sea and a JONSWAP sea;
+    numpy_sum_nb is np.sum for 1-1000 items."""
+    rng = np.random.default_rng(11)
+    for fld in (RegularWave(0.15, 1.5, 30.0), ReflectedSea(RegularWave(0.2, 1.8, 10.0), Wall(), 0.9),
+                medium_jonswap(seed=3)):
+        c = fld.realise(None)
+        for _ in range(1000):
+            t, x, y = rng.uniform(0, 600), rng.uniform(-20, 20), rng.uniform(-20, 20)
+            z = rng.uniform(-0.5, 4.0)
+            zz, h = max(z, 0.0), float(c.depth_m)
+            chi = c.k * (x * np.cos(c.beta) + y * np.sin(c.beta)) + c.phase - c.omega * t
+            f = (np.exp(-c.k * zz) + np.exp(-c.k * (2.0 * h - zz))) / (1.0 + np.exp(-2.0 * c.k * h))
+            want = float(np.sum(c.amp * f * np.cos(chi)))
+            assert wave_pressure_head_nb(t, x, y, z, c.table(), h) == want
+    for n in (1, 7, 8, 9, 127, 128, 129, 300, 1000):
+        for _ in range(20):
+            a = rng.standard_normal(n) * 10.0 ** rng.integers(-3, 4, n)
+            assert numpy_sum_nb(a) == np.sum(a)
 
 
 def test_a_stretch_with_the_dvls_re_arm_window_open_is_the_per_period_path():
@@ -206,6 +257,8 @@ def test_a_non_finite_command_is_refused_by_send_tau_nb_and_the_command_kept():
     sum that overflows of 4 finite numbers passes, as in set_tau."""
     sim, link = _build()
     link.advance(PERIOD)
+    assert link.stretch_kit(PERIOD) is None   # (the period's samples not yet polled)
+    link.poll()
     kit = link.stretch_kit(PERIOD)
     assert kit is not None
     before = (kit[SK_CMD].tolist(), kit[SK_CTL][:9].tolist())

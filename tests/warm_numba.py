@@ -53,8 +53,14 @@ def warm_laws() -> None:
 
 def warm_stretch_sim(link) -> None:
     """The simulator's stretch kernels (sim.simulator.sim_tick_nb, send_tau_nb, kit_time_nb;
-    sim.link.count_log_nb) on a kit of the link's, as a stretch calls them."""
+    sim.link.count_log_nb) on a kit of the link's, as a stretch calls them; the depth port's
+    wave head (sim.waves.wave_pressure_head_nb) as the per-period path calls it."""
     from sim.simulator import kit_time_nb, send_tau_nb, sim_tick_nb
+    from sim.waves import RegularWave, numpy_sum_nb, wave_pressure_head_nb
+    comps = RegularWave(0.15, 1.5, 30.0).realise(None)   # the depth port's wave head, as
+    wave_pressure_head_nb(0.0, 0.0, 0.0, 0.5, comps.table(), float(comps.depth_m))  # Python
+    numpy_sum_nb(np.zeros(3))                            # calls it (sim.sensors)
+    link.poll()
     kit = link.stretch_kit(0.02)
     if kit is not None:
         sim_tick_nb(kit, np.empty((64, 8)))
