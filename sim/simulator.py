@@ -550,7 +550,6 @@ class Simulator:
         self._kit: tuple | None = None
         self._kit_ctl = np.zeros(0)
         self._kit_key: tuple = (0, 0, None, None, None, None)
-        self._kit_span_ms = 0
         self._state_view = self._model.x[0:12]
         self._state_view.flags.writeable = False
         self._after_ticks(self._model.k, self._model.x[0:12].reshape(1, 12))
@@ -987,8 +986,10 @@ class Simulator:
         simulator's Python state as the per-period path leaves them; in between nothing
         else may step or command the simulator. Its sensors' noise is drawn ahead here for
         ``periods`` periods (:meth:`sim.sensors.SensorSuite.draw_ahead`) and its log holds
-        that many periods' rows and commands (a period past it returns
-        :data:`SIM_SHORT`). A period ending at or after ``stop_t`` (s) returns
+        at least that many periods' rows and commands (a period past it returns
+        :data:`SIM_SHORT`). The kit's own array is made again only when it needs more room or
+        the world, the waves or the period changed; the kit (a tuple, :data:`SK_CTL` ...)
+        is the one made last, refreshed. A period ending at or after ``stop_t`` (s) returns
         :data:`SIM_STOP` (a fault's next change: ``SimLink.stretch_kit``).
 
         Parameters
@@ -1014,13 +1015,14 @@ class Simulator:
                 return None
         faces, posts = self._obstacle_rows()
         key = self._kit_key
-        if (key[0] != n or key[1] != periods or key[2] is not faces or key[3] is not posts
+        if (key[0] != n or key[1] < periods or key[2] is not faces or key[3] is not posts
                 or key[4] is not self._model.Wv or key[5] is not head):
             n, periods = int(n), int(periods)
             if n < 1 or periods < 1:
                 raise ValueError(f"stretch_kit: n={n} and periods={periods} must be >= 1")
-            self._kit_arena(n, periods, faces, posts, head)
-        sensors.draw_ahead(self._kit_span_ms)
+            # (room for at least STRETCH_PERIODS: a shorter stretch's kit is the same array)
+            self._kit_arena(n, max(periods, key[1], STRETCH_PERIODS), faces, posts, head)
+        sensors.draw_ahead(int(periods) * n * self.dt_ms)
         kit = self._kit
         if kit is None or kit[SK_NOISE] is not sensors._noise:    # (noise drawn: a new array)
             kit = self._kit = (self._kit_ctl, self._cmd, self._model._buf, sensors._st,
@@ -1056,7 +1058,6 @@ class Simulator:
         ctl[_K_HEAD_H] = math.nan if head is None else float(head.depth_m)
         self._kit_ctl, self._kit = ctl, None
         self._kit_key = (n, periods, faces, posts, Wv, head)
-        self._kit_span_ms = periods * n * self.dt_ms
 
     def stretch_bound(self, period: float) -> int:
         """The control periods of ``period`` s from now that a stretch may run before the

@@ -300,3 +300,38 @@ def test_an_active_fault_gives_no_kit_and_a_quiet_injector_bounds_the_stretch_by
     assert sim._thr_fault is not None and link.stretch_kit(PERIOD) is None  # ended at 1.73 s
     _python_tick(link, k)                # before_step(1.74): the fault cleared
     assert sim._thr_fault is None and link.stretch_kit(PERIOD) is not None
+
+
+def test_a_kit_runs_every_period_it_is_made_for_and_is_made_again_only_when_it_needs_room():
+    """A kit made for 300 periods runs 300 (its noise drawn ahead, its log's room) without a
+    code; the next kits, for fewer periods, are the same arrays refreshed; the run equals
+    the per-period path's (its state after the 300 periods and 40 more in 4 stretches)."""
+    def make():
+        sim = Simulator(make_params({}), World(current=Current(0.05, 60.0)),
+                        [-3.0, 0.0, 0.6, 0.0, 0.0, 0.3], np.zeros(6), 5, sonar_config=False)
+        sim.arm()
+        link = SimLink(sim)
+        link.advance(PERIOD)
+        link.poll()
+        return sim, link
+
+    ref_sim, ref = make()
+    sim, link = make()
+    rows = np.empty((64, 8))
+    kit = link.stretch_kit(PERIOD, 300)
+    arena = kit[SK_CTL]
+    for k in range(300):
+        assert sim_tick_nb(kit, rows) >= 0
+        assert send_tau_nb(kit, _command(k)) == 0
+        _python_tick(ref, k)
+    link.note_stretch(kit)
+    for k in range(300, 340, 10):
+        kit = link.stretch_kit(PERIOD, 10)
+        assert kit[SK_CTL] is arena
+        for i in range(10):
+            assert sim_tick_nb(kit, rows) >= 0
+            send_tau_nb(kit, _command(k + i))
+            _python_tick(ref, k + i)
+        link.note_stretch(kit)
+    assert sim.state.tolist() == ref_sim.state.tolist() and _health(link) == _health(ref)
+    assert sim_tick_nb(kit, rows) == SIM_STOP          # an ended kit runs nothing
