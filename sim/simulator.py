@@ -222,16 +222,19 @@ _hold_command = hold_command_nb.py_func
 #: device and time s, the sensors' rows' and the commands', for the link's health,
 #: :meth:`sim.link.SimLink.note_stretch`; its rows) are in it, and the depth port's wave
 #: components (their table, its rows, their water depth m; none without the port's wave
-#: head: ``SensorConfig.depth_wave_pressure``); then the snapshot a period
+#: head: ``SensorConfig.depth_wave_pressure``), the sonar's capture period and latency ms
+#: (0: no sonar), a capture owed (1.0/0.0: a period of the kit's reached a capture, which
+#: :meth:`Simulator.end_stretch` renders), its time ms and its state (12); then the snapshot a period
 #: restores when it breaks (the state (19), tau6 (6), the command, the sensors' st and
 #: schedule), then those copies, the states and the log: one array, not six (a compiled
 #: call's dispatch types each array it is given, ~0.3 us each)
 (_K_K, _K_N, _K_ARMED, _K_CAP_MS, _K_DUE_MS, _K_STOP_T, _K_PERIODS, _K_M, _K_LOG,
  _K_WV, _K_NWV, _K_FACES, _K_NFACES, _K_POSTS, _K_NPOSTS, _K_STATES, _K_LOGAT, _K_LOGCAP,
- _K_HEAD, _K_NHEAD, _K_HEAD_H, _K_SNAP) = range(22)
+ _K_HEAD, _K_NHEAD, _K_HEAD_H, _K_SONAR_PER, _K_LAT_MS, _K_OWED, _K_OWE_T, _K_OWE_X) = range(26)
+_K_SNAP = _K_OWE_X + 12
 #: the codes of :func:`sim_tick_nb` and :func:`send_tau_nb` (< 0: nothing changed, the
 #: driver steps that period in Python: ``SimLink.advance`` / ``SimLink.send_tau``)
-SIM_SONAR = -1      # a sonar frame captured or delivered in the period (the frame ticks: Python)
+SIM_SONAR = -1      # a frame delivered in the period, or a capture the kit cannot owe (Python)
 SIM_STOP = -2       # the period ends at or after the kit's stop time (a fault's change; ended kit)
 SIM_NEAR = -3       # a tick comes within reach of an obstacle (its contact resolved in Python)
 SIM_FAILED = -4     # a step would leave the valid range (Python raises its error)
@@ -318,6 +321,56 @@ def _kit_snapshot(sk, save):  # pragma: no cover - compiled
 
 
 @njit(cache=True)
+def capture_owed_nb(k, n, dt_ms, cap, per, lat):  # pragma: no cover - compiled
+    """A sonar capture due in the period of ``n`` ticks after tick ``k`` (the next capture at
+    ``cap`` ms, every ``per`` ms, delivered ``lat`` ms after it: :meth:`Simulator._capture`)
+    as a kit may owe it: its tick's index in the period (the first whose time ``t`` has
+    ``t >= cap - 1e-9``, as :meth:`Simulator._after_ticks` judges), the next capture's time
+    after it (``cap`` advanced past ``t`` as ``_capture`` advances it) and its delivery's
+    time; the index is -1 when it cannot be owed: no sonar period, its delivery within the
+    period (a latency under the period's rest), or a second capture within the period."""
+    if not per > 0.0:
+        return -1, cap, 0.0
+    t_last = (k + n) * dt_ms
+    for i in range(n):
+        t = (k + 1 + i) * dt_ms
+        if t >= cap - 1e-9:
+            nc = cap
+            while nc <= t + 1e-9:
+                nc += per
+            d = t + lat
+            if not (t_last < nc - 1e-9 and t_last < d):
+                return -1, cap, 0.0
+            return i, nc, d
+    return -1, cap, 0.0
+
+
+@njit(cache=True)
+def sonar_bound_nb(k, n, dt_ms, cap, due, per, lat, limit):  # pragma: no cover - compiled
+    """The periods of ``n`` ticks from tick ``k`` that a kit runs before its sonar stops it
+    (:func:`sim_tick_nb`'s rule: a delivery due, a capture it cannot owe, a second capture
+    while one is owed), at most ``limit``; ``cap``, ``due``, ``per``, ``lat`` as the kit's
+    (ms)."""
+    if cap == np.inf and due == np.inf:
+        return limit
+    owed = False
+    for j in range(limit):
+        kk = k + j * n
+        t_last = (kk + n) * dt_ms
+        if not t_last < cap - 1e-9:
+            if owed:
+                return j
+            i, cap, d = capture_owed_nb(kk, n, dt_ms, cap, per, lat)
+            if i < 0:
+                return j
+            owed = True
+            due = min(due, d)
+        if not t_last < due:
+            return j
+    return limit
+
+
+@njit(cache=True)
 def sim_tick_nb(sk, rows):  # pragma: no cover - compiled
     """One control period of the simulator in a stretch, exactly as ``SimLink.advance``
     (:meth:`Simulator.step` of the period's physics ticks) and ``SimLink.poll`` leave it,
@@ -339,8 +392,17 @@ def sim_tick_nb(sk, rows):  # pragma: no cover - compiled
     n = np.int64(ctl[_K_N])
     dt_ms = np.int64(buf[B_DTMS])
     t_last = (k + n) * dt_ms                  # the period's last tick, ms
-    # a capture or a delivery in the period: Simulator.step's _after_ticks (Python)
-    if not (t_last < ctl[_K_CAP_MS] - 1e-9 and t_last < ctl[_K_DUE_MS]):
+    # a capture in the period is owed (rendered at the kit's end: end_stretch) where it can
+    # be; a delivery in it is Python's (Simulator.step's _after_ticks, the frame a sample)
+    owe, cap, due = -1, ctl[_K_CAP_MS], ctl[_K_DUE_MS]
+    if not t_last < cap - 1e-9:
+        if ctl[_K_OWED] != 0.0:
+            return SIM_SONAR
+        owe, cap, d = capture_owed_nb(k, n, dt_ms, cap, ctl[_K_SONAR_PER], ctl[_K_LAT_MS])
+        if owe < 0:
+            return SIM_SONAR
+        due = min(due, d)
+    if not t_last < due:
         return SIM_SONAR
     if not t_last / 1000.0 < ctl[_K_STOP_T]:
         return SIM_STOP
@@ -375,6 +437,13 @@ def sim_tick_nb(sk, rows):  # pragma: no cover - compiled
         log[L + r, 0] = rows[r, 0]
         log[L + r, 1] = rows[r, 1]
     ctl[_K_LOG] = L + m
+    if owe >= 0:                              # the capture owed: its time and state
+        ctl[_K_OWED] = 1.0
+        ctl[_K_OWE_T] = (k + 1 + owe) * dt_ms
+        for c in range(12):
+            ctl[_K_OWE_X + c] = states[owe, c]
+        ctl[_K_CAP_MS] = cap
+        ctl[_K_DUE_MS] = due
     ctl[_K_K] = k + n
     ctl[_K_PERIODS] += 1.0
     ctl[_K_M] = m
@@ -1030,9 +1099,9 @@ class Simulator:
         ctl = self._kit_ctl
         ctl[_K_K] = self._model.k
         ctl[_K_ARMED] = 1.0 if self._armed else 0.0
-        ctl[_K_CAP_MS] = self._next_capture_ms if self.sonar is not None else math.inf
-        pending = self._pending
-        ctl[_K_DUE_MS] = pending[0][0] if pending else math.inf
+        cap, due, per, lat = self._sonar_times()
+        ctl[_K_CAP_MS], ctl[_K_DUE_MS], ctl[_K_SONAR_PER], ctl[_K_LAT_MS] = cap, due, per, lat
+        ctl[_K_OWED] = 0.0
         ctl[_K_STOP_T] = stop_t
         ctl[_K_PERIODS] = ctl[_K_M] = ctl[_K_LOG] = 0.0
         return kit
@@ -1061,23 +1130,32 @@ class Simulator:
 
     def stretch_bound(self, period: float) -> int:
         """The control periods of ``period`` s from now that a stretch may run before the
-        next sonar capture or delivery (the frame ticks stay Python: :meth:`_after_ticks`),
-        as :func:`sim_tick_nb` judges each; 0 with a scanning sonar or no sensors, a large
-        number (2**31) with no sonar."""
+        sonar stops it (:func:`sonar_bound_nb`, :func:`sim_tick_nb`'s rule: a frame's
+        delivery is a Python period, :meth:`_after_ticks`; a capture is owed by the kit and
+        rendered at its end); 0 with a scanning sonar or no sensors, a large number (2**31)
+        with no sonar."""
         n = round(period * 1000.0 / self.dt_ms)
         if self.scanner is not None or self.sensors is None or n < 1:
             return 0
-        limit = math.inf
-        if self.sonar is not None:
-            limit = self._next_capture_ms - 1e-9
-        if self._pending:
-            limit = min(limit, self._pending[0][0])
-        return _periods_before(self._model.k, n, self.dt_ms, limit)
+        cap, due, per, lat = self._sonar_times()
+        return sonar_bound_nb(self._model.k, n, self.dt_ms, cap, due, per, lat, 2 ** 31)
+
+    def _sonar_times(self) -> tuple[float, float, float, float]:
+        """The next capture's time, the first pending delivery's, the capture period and the
+        latency, ms (inf, inf, 0, 0 without a sonar; the delivery inf with none pending)."""
+        pending = self._pending
+        due = float(pending[0][0]) if pending else math.inf
+        if self.sonar is None:
+            return math.inf, due, 0.0, 0.0
+        return (float(self._next_capture_ms), due, float(self._sonar_period_ms),
+                float(self._sonar_latency_ms))
 
     def end_stretch(self, sk: SimKit) -> np.ndarray:
         """A stretch's end (or break) on the kit ``sk``: the simulator's Python state as the
         per-period path leaves it (the tick counter, no contact after a period done, the
-        sensors' rows of the last period); the kit is ended (every later period returns
+        sensors' rows of the last period, the sonar's capture a period owed rendered from its
+        tick's state: :meth:`_capture`, the frame held for its delivery; the sonar's stream
+        drawn by nothing else, its draws are the per-period path's); the kit is ended (every later period returns
         :data:`SIM_STOP`). Returns the kit's log rows ((L, 2): device, time s) for the
         link's health, and empties it."""
         ctl = sk[SK_CTL]
@@ -1086,6 +1164,9 @@ class Simulator:
             self._in_contact = False
             self.sensors._m = int(ctl[_K_M])
             ctl[_K_PERIODS] = 0.0
+        if ctl[_K_OWED]:                      # the capture a period owed, rendered now
+            ctl[_K_OWED] = 0.0
+            self._capture(int(ctl[_K_OWE_T]), ctl[_K_OWE_X:_K_OWE_X + 12].copy())
         ctl[_K_STOP_T] = -math.inf
         L = int(ctl[_K_LOG])
         ctl[_K_LOG] = 0.0

@@ -14,12 +14,14 @@ import pytest
 from sim.link import SimLink
 from sim.params import make_params
 from sim.scenario import PAPER_WAVES, build, parse_scenario
-from sim.simulator import (SIM_NEAR, SIM_SONAR, SIM_STOP, SIM_TAU, SK_BUF, SK_CMD, SK_CTL, SK_SCHED,
+from sim.simulator import (_K_OWED, SIM_NEAR, SIM_SONAR, SIM_STOP, SIM_TAU, SK_BUF, SK_CMD, SK_CTL, SK_SCHED,
                            SK_ST, Simulator, kit_time_nb, send_tau_nb, sim_tick_nb)
 from sim.waves import ReflectedSea, RegularWave, medium_jonswap, numpy_sum_nb, wave_pressure_head_nb
 from sim.world import Current, Wall, World
 
 PERIOD = 0.02
+#: (the key _run_both counts the stretches that ended owing a capture under)
+OWED = "owed"
 #: paper-waves 1.2 m from the wall in a 0.08 m/s current, a weak surge thruster over
 #: [1.13, 1.73) s, the DVL's lock lost over [2.27, 2.67) s re-armed 0.5 s after, a current
 #: surge over [3.07, 3.47) s (starts off the sonar's captures and the periods' grid)
@@ -128,6 +130,8 @@ def _run_both(ticks: int, text: str = TEXT, fidelity: str = "fix", bounded: bool
             k += 1
             j += 1
         stretched += j
+        if kit[SK_CTL][_K_OWED]:             # a capture owed, rendered by note_stretch
+            codes[OWED] = codes.get(OWED, 0) + 1
         link.note_stretch(kit)
         assert sim.k == ref_sim.k and sim.t == ref_sim.t
         assert _health(link) == _health(ref), f"tick {k}"
@@ -151,23 +155,26 @@ def test_a_stretch_is_the_per_period_path_through_a_current_waves_faults_sonar_a
     past tau_max in a current, through a thruster fault, a DVL lock loss and a current
     surge: every period's state and samples and the link's health at each stretch's end are
     the per-period path's. With the link's bound the kit runs every period it is given
-    but those that come near the wall; without, it refuses the sonar's captures and deliveries, the faults' starts and the
-    wall's contacts itself, and those go the Python way."""
+    but those that come near the wall; without, it refuses the frames' deliveries, the
+    faults' starts and the wall's contacts itself, and those go the Python way. A capture's
+    period is the kit's, the frame rendered at the stretch's end (note_stretch)."""
     stretched, codes, sim = _run_both(250, TEXT_NO_REARM, bounded=bounded)
     assert sim.contacts, "the vehicle reached the wall"
     if bounded:                          # (a contact is no event known ahead)
-        assert set(codes) == {SIM_NEAR}
+        assert set(codes) == {SIM_NEAR, OWED}
     else:
-        assert codes.get(SIM_NEAR, 0) >= 1 and codes.get(SIM_SONAR, 0) >= 8
+        assert codes.get(SIM_NEAR, 0) >= 1 and codes.get(SIM_SONAR, 0) >= 5
+        assert codes.get(OWED, 0) >= 5
         assert codes.get(SIM_STOP, 0) >= 2
     assert stretched > 100
 
 
-def test_a_stretch_at_image_fidelity_is_the_per_period_path_its_frames_rendered_the_python_way():
-    """At image fidelity the frames are rendered at capture in the Python periods: 100
-    periods (2 s, 4 frames) both ways equal, the kit refusing each capture and delivery."""
+def test_a_stretch_at_image_fidelity_is_the_per_period_path_its_frames_rendered_at_its_end():
+    """At image fidelity a frame captured in a kit's period is rendered at the stretch's
+    end from that tick's state: 100 periods (2 s, 4 frames) both ways equal, the kit
+    refusing each delivery (a Python period: the frame a sample)."""
     stretched, codes, _ = _run_both(100, TEXT_NO_REARM, "image", bounded=False)
-    assert codes.get(SIM_SONAR, 0) >= 4 and stretched > 60
+    assert codes.get(SIM_SONAR, 0) >= 2 and codes.get(OWED, 0) >= 3 and stretched > 60
 
 
 @pytest.mark.parametrize("sea", ["regular", "jonswap"])
