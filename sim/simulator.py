@@ -256,6 +256,28 @@ def _source_stamp() -> float:
 
 #: the kit's sources' stamp (:func:`_source_stamp`)
 _KIT_STAMP = _source_stamp()
+
+
+@njit(cache=True)
+def _compiled_stamp_nb():  # pragma: no cover - compiled
+    """The sources' stamp this module's compiled calls were built with (:data:`_KIT_STAMP`
+    as compiled; numba's cache of this file keys on this file alone)."""
+    return _KIT_STAMP
+
+
+def _fresh_kernels() -> None:
+    """This module's kit calls compiled again when numba's cache holds them from other
+    sources than those imported (a kernel they compile in changed in its own file, which
+    this file's cache does not notice): once a process, at its first kit."""
+    global _kernels_checked
+    _kernels_checked = True
+    if _compiled_stamp_nb() != _KIT_STAMP:
+        for f in (_compiled_stamp_nb, sim_tick_nb, send_tau_nb, kit_time_nb):
+            f._cache.flush()                  # (numba's cache index of it: compiled anew,
+            f.recompile()                     # saved again; those loaded, compiled anew)
+
+
+_kernels_checked = False
 #: the codes of :func:`sim_tick_nb` and :func:`send_tau_nb` (< 0: nothing changed, the
 #: driver steps that period in Python: ``SimLink.advance`` / ``SimLink.send_tau``)
 SIM_SONAR = -1      # a frame delivered in the period, or a capture the kit cannot owe (Python)
@@ -1103,6 +1125,8 @@ class Simulator:
         if (sensors is None or self.scanner is not None or not self._thr_ideal
                 or self._thr_fault is not None):
             return None
+        if not _kernels_checked:
+            _fresh_kernels()
         if sensors._world is not self.world:
             sensors.set_world(self.world)
         head = None
