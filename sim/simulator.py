@@ -1127,6 +1127,10 @@ class Simulator:
             return None
         if not _kernels_checked:
             _fresh_kernels()
+        last = self._kit_ctl
+        if last.shape[0] and (last[_K_PERIODS] or last[_K_LOG] or last[_K_OWED]):
+            raise RuntimeError("stretch_kit: the last kit was not ended (SimLink.note_stretch): "
+                               "its periods, their samples' times or a capture would be lost")
         if sensors._world is not self.world:
             sensors.set_world(self.world)
         head = None

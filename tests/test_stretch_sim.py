@@ -361,3 +361,17 @@ def test_a_kit_of_other_sources_than_the_compiled_calls_is_refused_and_nothing_c
     link.note_stretch(kit)
     _python_tick(link, 1)
     assert sim_tick_nb(link.stretch_kit(PERIOD), np.empty((64, 8))) >= 0   # a kit made again
+
+
+def test_a_kit_not_ended_is_refused_a_second_kit_so_no_period_is_lost():
+    """A kit that ran a period must be ended (note_stretch) before the next is made: else
+    stretch_kit raises, naming the call, rather than start again from the tick counter the
+    Python side still holds (the period, its samples' times for health lost)."""
+    sim, link = _build()
+    _python_tick(link, 0)
+    kit = link.stretch_kit(PERIOD)
+    assert sim_tick_nb(kit, np.empty((64, 8))) >= 0
+    with pytest.raises(RuntimeError, match="note_stretch"):
+        link.stretch_kit(PERIOD)
+    link.note_stretch(kit)
+    assert link.stretch_kit(PERIOD) is not None
