@@ -250,7 +250,10 @@ def _source_stamp() -> float:
     crc = 0
     for f in (here, here.parent / "dynamics.py", here.parent / "sensors.py",
               here.parent / "waves.py", here.parents[1] / "core" / "fossen.py"):
-        crc = zlib.crc32(f.read_bytes(), crc)
+        try:
+            crc = zlib.crc32(f.read_bytes(), crc)
+        except OSError:                       # (a source not shipped: its name instead)
+            crc = zlib.crc32(f.name.encode(), crc)
     return float(crc)
 
 
