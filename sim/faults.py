@@ -105,6 +105,14 @@ _KINDS_OF = {DvlSample: ("dvl_lock_loss",), GyroSample: ("gyro_invalid", "serial
 SAMPLE_KINDS = frozenset({"unplugged"}.union(*_KINDS_OF.values()))
 
 
+#: the kinds a lockstep stretch's period never meets while they are on (:meth:`FaultInjector.
+#: quiet_until`): they act on sonar frames at their delivery, which a stretch leaves to a
+#: Python period (``sim.simulator.SIM_SONAR``), or set the simulator's current once at their
+#: start and once at their end (:meth:`FaultInjector.before_step`, a change quiet_until waits
+#: for)
+KIT_QUIET_KINDS = frozenset({"sonar_blackout", "clutter_storm", "current_surge"})
+
+
 @dataclass(frozen=True, slots=True)
 class Fault:
     """One validated fault: ``kind``, active over [start_s, start_s + duration_s), its keys
@@ -273,22 +281,27 @@ class FaultInjector:
         :meth:`on_tick`, :meth:`commands_blocked` and :meth:`disconnected` do and answer
         nothing.
 
-        Not quiet at ``t``: a fault active (any kind), a thruster or current fault whose
-        change :meth:`before_step` has yet to set on the simulator (one that ended since the
-        last step; before the first step), a flood's messages still waiting, an operator's
-        re-arm window (:data:`REARM_TRIES` s from ``end_s + rearm_after_s``). Else quiet until
-        the next fault's start or re-arm window's."""
-        if any(f.active(t) for f in self.faults) or not t == t:
+        Not quiet at ``t``: a fault active but of :data:`KIT_QUIET_KINDS`, a thruster or
+        current fault whose change :meth:`before_step` has yet to set on the simulator (one
+        that began or ended since the last step; before the first step), a flood's messages
+        still waiting, an operator's re-arm window (:data:`REARM_TRIES` s from ``end_s +
+        rearm_after_s``). Else quiet until the next fault's start, an active one's end or a
+        re-arm window's start."""
+        if not t == t:
             return t
+        until = math.inf
+        for f in self.faults:
+            if f.active(t):
+                if f.kind not in KIT_QUIET_KINDS:
+                    return t
+                until = min(until, f.end_s)   # (its end a change: a current set back)
+            elif f.start_s > t:
+                until = min(until, f.start_s)
         if self._vehicle_faults and (self._on("thruster", t) is not self._thr_seen
                                      or self._on("current_surge", t) != self._surge_on):
             return t
         if self._has_flood and any(self._queues.values()):
             return t
-        until = math.inf
-        for f in self.faults:
-            if f.start_s > t:
-                until = min(until, f.start_s)
         for _, _, t_first, t_over in self._rearms:
             if t_first <= t < t_over:
                 return t

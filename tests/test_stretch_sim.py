@@ -24,7 +24,8 @@ PERIOD = 0.02
 OWED = "owed"
 #: paper-waves 1.2 m from the wall in a 0.08 m/s current, a weak surge thruster over
 #: [1.13, 1.73) s, the DVL's lock lost over [2.27, 2.67) s re-armed 0.5 s after, a current
-#: surge over [3.07, 3.47) s (starts off the sonar's captures and the periods' grid)
+#: surge over [3.07, 3.47) s (starts off the sonar's captures and the periods' grid), a
+#: clutter storm over [3.6, 4.9) s (its frames' deliveries at 3.7, 4.2 and 4.7 s)
 TEXT = PAPER_WAVES.replace("x = 4.0", "x = 1.2").replace("psi_deg = 25.0", "psi_deg = 10.0") + """
 [current]
 speed_mps = 0.08
@@ -50,6 +51,11 @@ speed_mps = 0.2
 direction_deg = 30.0
 start_s = 3.07
 duration_s = 0.4
+
+[[faults]]
+kind = "clutter_storm"
+start_s = 3.6
+duration_s = 1.3
 """
 
 TEXT_NO_REARM = TEXT.replace("rearm_after_s = 0.5\n", "")
@@ -375,3 +381,27 @@ def test_a_kit_not_ended_is_refused_a_second_kit_so_no_period_is_lost():
         link.stretch_kit(PERIOD)
     link.note_stretch(kit)
     assert link.stretch_kit(PERIOD) is not None
+
+
+def test_a_current_surge_and_a_clutter_storm_on_let_the_stretch_run_to_their_end():
+    """While a current surge is on (set on the simulator at its first period, the Python
+    way) and while a clutter storm is on (it alters frames at their delivery, a Python
+    period) the injector is quiet for a stretch, until the surge's end (the current set
+    back) and the storm's; the periods both ways equal (the test above)."""
+    sim, link = _build(TEXT_NO_REARM)
+    inj = link.faults
+    k = 0
+    while sim.t < 3.08:
+        _python_tick(link, k)
+        k += 1
+    assert inj.quiet_until(sim.t) == sim.t              # on, its current not yet set
+    _python_tick(link, k)                               # (before_step at 3.08 s sets it)
+    assert inj.quiet_until(sim.t) == 3.07 + 0.4          # (its end_s)
+    kit = link.stretch_kit(PERIOD)
+    assert kit is not None and link.stretch_bound(PERIOD) >= 1
+    link.note_stretch(kit)
+    assert inj.quiet_until(3.5) == 3.5                  # the surge's end not yet set back
+    while sim.t < 3.7:
+        _python_tick(link, k)
+        k += 1
+    assert inj.quiet_until(sim.t) == 3.6 + 1.3          # in the storm: until its end
