@@ -105,6 +105,14 @@ _KINDS_OF = {DvlSample: ("dvl_lock_loss",), GyroSample: ("gyro_invalid", "serial
 SAMPLE_KINDS = frozenset({"unplugged"}.union(*_KINDS_OF.values()))
 
 
+#: the kinds a lockstep stretch's period never meets while they are on (:meth:`FaultInjector.
+#: quiet_until`): they act on sonar frames at their delivery, which a stretch leaves to a
+#: Python period (``sim.simulator.SIM_SONAR``), or set the simulator's current once at their
+#: start and once at their end (:meth:`FaultInjector.before_step`, a change quiet_until waits
+#: for)
+KIT_QUIET_KINDS = frozenset({"sonar_blackout", "clutter_storm", "current_surge"})
+
+
 @dataclass(frozen=True, slots=True)
 class Fault:
     """One validated fault: ``kind``, active over [start_s, start_s + duration_s), its keys
@@ -264,6 +272,42 @@ class FaultInjector:
     def commands_blocked(self, t: float) -> bool:
         """True while a ``console_disconnect`` fault is on (nothing arrives on the channel)."""
         return bool(self._on("console_disconnect", t))
+
+    def quiet_until(self, t: float) -> float:
+        """The time (s) until which this injector is quiet from ``t`` on, ``t`` itself when
+        it is not quiet now: a lockstep stretch (``sim.link.SimLink.stretch_kit``) may run
+        the control periods that end before it, whose every sample passes :meth:`filter`
+        as it is, on which :meth:`before_step` changes nothing on the simulator and
+        :meth:`on_tick`, :meth:`commands_blocked` and :meth:`disconnected` do and answer
+        nothing.
+
+        Not quiet at ``t``: a fault active but of :data:`KIT_QUIET_KINDS`, a thruster or
+        current fault whose change :meth:`before_step` has yet to set on the simulator (one
+        that began or ended since the last step; before the first step), a flood's messages
+        still waiting, an operator's re-arm window (:data:`REARM_TRIES` s from ``end_s +
+        rearm_after_s``). Else quiet until the next fault's start, an active one's end or a
+        re-arm window's start."""
+        if not t == t:
+            return t
+        until = math.inf
+        for f in self.faults:
+            if f.active(t):
+                if f.kind not in KIT_QUIET_KINDS:
+                    return t
+                until = min(until, f.end_s)   # (its end a change: a current set back)
+            elif f.start_s > t:
+                until = min(until, f.start_s)
+        if self._vehicle_faults and (self._on("thruster", t) is not self._thr_seen
+                                     or self._on("current_surge", t) != self._surge_on):
+            return t
+        if self._has_flood and any(self._queues.values()):
+            return t
+        for _, _, t_first, t_over in self._rearms:
+            if t_first <= t < t_over:
+                return t
+            if t_first > t:
+                until = min(until, t_first)
+        return until
 
     # ------------------------------------------------------------------ samples
     def filter(self, samples: list) -> list:

@@ -41,11 +41,11 @@ from core.fossen import SONAR_LEVER_ARM
 from core.messages import SonarDetection, SonarFrame, WallTruth
 from numba import njit
 
-from sim.dynamics import (ACTUATED, B_TAU, HULL_STATIONS, P_VC, VehicleModel, J1,
+from sim.dynamics import (ACTUATED, B_DTMS, B_TAU, HULL_STATIONS, P_VC, VehicleModel, J1,
                           near_obstacle_nb, rk4_ticks_nb)
-from sim.sensors import sensor_ticks_nb
+from sim.sensors import _DEPTH_SD, _HEAD, depth_reading_nb, sensor_ticks_nb
 from sim.params import make_params
-from sim.waves import WaveComponents
+from sim.waves import WaveComponents, wave_pressure_head_nb
 from sim.world import HULL_HALF_AXIS_M, HULL_RADIUS_M, World, _face, hull_contact
 
 RNG_STREAMS = ("waves", "sonar", "navigation", "scatter", "outliers")
@@ -187,6 +187,352 @@ def step_ticks_nb(cmd, buf, Wv, k0, n, faces, posts, rows, dt_ms, st, sched, noi
     return done, near, failed, i, m, short
 
 
+@njit(cache=True)
+def hold_command_nb(cmd, armed, X, Y, Z, N):  # pragma: no cover - compiled
+    """:meth:`Simulator.set_tau`'s rule on a command already checked (4 finite numbers, N
+    and N m): armed, it waits in ``cmd`` (:data:`_C_IN`, :data:`_C_NEW`) to be clipped and
+    held by the next step (:func:`clip_command_nb`); disarmed, the held command is zero and
+    nothing saturated or waits. Called by set_tau (as Python, ``py_func``) and by the
+    stretch's :func:`send_tau_nb`: the one rule."""
+    if not armed:
+        cmd[_C_NEW:_C_SIZE] = 0.0             # held zero, nothing saturated
+        return
+    cmd[_C_IN] = X
+    cmd[_C_IN + 1] = Y
+    cmd[_C_IN + 2] = Z
+    cmd[_C_IN + 3] = N
+    cmd[_C_NEW] = 1.0
+
+
+_hold_command = hold_command_nb.py_func
+
+
+# ------------------------------------------------------------------------------------ the stretch
+# The simulator's side of a lockstep stretch (docs/PERFORMANCE.md, session 13): a control
+# period's physics ticks with the held command, its sensors' rows and the next command, as
+# compiled calls on the simulator's own arrays (:class:`SimKit`), between the events that
+# need Python (a sonar capture or delivery, a contact, a fault's change).
+
+#: the kit's own array (its first item, float64): the tick counter k, the physics ticks a
+#: control period, armed (1.0/0.0), the next sonar capture ms (inf: none), the first pending
+#: delivery ms (inf: none), the stop time s (a period ending at or after it is not run: a
+#: fault's next change; -inf once the kit is ended), the periods done, the rows of the last,
+#: the log's rows used; where the copies of the wave table (its rows), the faces and posts
+#: (their rows), the period's states ((n, 12) scratch) and the log ((cap, 2): each row's
+#: device and time s, the sensors' rows' and the commands', for the link's health,
+#: :meth:`sim.link.SimLink.note_stretch`; its rows) are in it, and the depth port's wave
+#: components (their table, its rows, their water depth m; none without the port's wave
+#: head: ``SensorConfig.depth_wave_pressure``), the sonar's capture period and latency ms
+#: (0: no sonar), the sources' stamp (:data:`_KIT_STAMP`), a capture owed (1.0/0.0: a
+#: period of the kit's reached a capture, which
+#: :meth:`Simulator.end_stretch` renders), its time ms and its state (12); then the snapshot a period
+#: restores when it breaks (the state (19), tau6 (6), the command, the sensors' st and
+#: schedule), then those copies, the states and the log: one array, not six (a compiled
+#: call's dispatch types each array it is given, ~0.3 us each)
+(_K_K, _K_N, _K_ARMED, _K_CAP_MS, _K_DUE_MS, _K_STOP_T, _K_PERIODS, _K_M, _K_LOG,
+ _K_WV, _K_NWV, _K_FACES, _K_NFACES, _K_POSTS, _K_NPOSTS, _K_STATES, _K_LOGAT, _K_LOGCAP,
+ _K_HEAD, _K_NHEAD, _K_HEAD_H, _K_SONAR_PER, _K_LAT_MS, _K_STAMP, _K_OWED, _K_OWE_T,
+ _K_OWE_X) = range(27)
+_K_SNAP = _K_OWE_X + 12
+
+
+def _source_stamp() -> float:
+    """The CRC-32 of the sources the kit's compiled calls are built from (this file and the
+    kernels it compiles in: sim.dynamics, sim.sensors, sim.waves, core.fossen), as a float.
+    A compiled copy of :func:`sim_tick_nb` holds the value it was compiled with; the kit's
+    own array the value of the sources imported (:data:`_K_STAMP`): a copy compiled into
+    another module's numba cache (a driver's loop, which numba's cache keys on that module's
+    file alone) from older sources refuses every period (:data:`SIM_STALE`), never runs an
+    older layout on a newer kit."""
+    import zlib
+    from pathlib import Path
+    here = Path(__file__).resolve()
+    crc = 0
+    for f in (here, here.parent / "dynamics.py", here.parent / "sensors.py",
+              here.parent / "waves.py", here.parents[1] / "core" / "fossen.py"):
+        try:
+            crc = zlib.crc32(f.read_bytes(), crc)
+        except OSError:                       # (a source not shipped: its name instead)
+            crc = zlib.crc32(f.name.encode(), crc)
+    return float(crc)
+
+
+#: the kit's sources' stamp (:func:`_source_stamp`)
+_KIT_STAMP = _source_stamp()
+
+
+@njit(cache=True)
+def _compiled_stamp_nb():  # pragma: no cover - compiled
+    """The sources' stamp this module's compiled calls were built with (:data:`_KIT_STAMP`
+    as compiled; numba's cache of this file keys on this file alone)."""
+    return _KIT_STAMP
+
+
+def _fresh_kernels() -> None:
+    """This module's kit calls compiled again when numba's cache holds them from other
+    sources than those imported (a kernel they compile in changed in its own file, which
+    this file's cache does not notice): once a process, at its first kit."""
+    global _kernels_checked
+    _kernels_checked = True
+    if _compiled_stamp_nb() != _KIT_STAMP:
+        for f in (_compiled_stamp_nb, sim_tick_nb, send_tau_nb, kit_time_nb):
+            f._cache.flush()                  # (numba's cache index of it: compiled anew,
+            f.recompile()                     # saved again; those loaded, compiled anew)
+
+
+_kernels_checked = False
+#: the codes of :func:`sim_tick_nb` and :func:`send_tau_nb` (< 0: nothing changed, the
+#: driver steps that period in Python: ``SimLink.advance`` / ``SimLink.send_tau``)
+SIM_SONAR = -1      # a frame delivered in the period, or a capture the kit cannot owe (Python)
+SIM_STOP = -2       # the period ends at or after the kit's stop time (a fault's change; ended kit)
+SIM_NEAR = -3       # a tick comes within reach of an obstacle (its contact resolved in Python)
+SIM_FAILED = -4     # a step would leave the valid range (Python raises its error)
+SIM_SHORT = -5      # a sensor's noise rows, the caller's rows or the kit's log too short
+SIM_TAU = -6        # send_tau_nb: not 4 finite numbers (set_tau raises its ValueError)
+SIM_STALE = -7      # a compiled copy of older sources than the kit's (_source_stamp)
+#: the control periods a kit is made for by default (its sensors' noise drawn ahead and its
+#: log's room: :meth:`Simulator.stretch_kit`)
+STRETCH_PERIODS = 64
+#: the link's device index of the commands' times in the kit's log (sim.link.DEVICES'
+#: "thrusters"; the sensors' rows carry their own, sim.sensors.SENSORS' order)
+_LOG_THRUSTERS = 5
+
+
+#: the stretch's kit (:meth:`Simulator.stretch_kit`): a plain tuple of arrays (numba types
+#: a tuple of arrays from its fingerprint, ~3x faster a call than a NamedTuple's), at these
+#: places: the kit's own array (:data:`_K_K` ...), the simulator's command (:data:`_C_IN`
+#: ...), the vehicle's buffer (:mod:`sim.dynamics`' ``B_X`` ...), the sensors' st, schedule
+#: and noise (:mod:`sim.sensors`)
+SK_CTL, SK_CMD, SK_BUF, SK_ST, SK_SCHED, SK_NOISE = range(6)
+SimKit = tuple
+
+
+@njit(cache=True)
+def _kit_parts(ctl):  # pragma: no cover - compiled
+    """The kit's wave table (nw, 6), faces (F, 5), posts (P, 3), states (n, 12) and log
+    (cap, 2): views of its own array (:data:`_K_WV` ...)."""
+    a = np.int64(ctl[_K_WV])
+    nw = np.int64(ctl[_K_NWV])
+    Wv = ctl[a:a + 6 * nw].reshape((nw, 6))
+    a = np.int64(ctl[_K_FACES])
+    nf = np.int64(ctl[_K_NFACES])
+    faces = ctl[a:a + 5 * nf].reshape((nf, 5))
+    a = np.int64(ctl[_K_POSTS])
+    npo = np.int64(ctl[_K_NPOSTS])
+    posts = ctl[a:a + 3 * npo].reshape((npo, 3))
+    a = np.int64(ctl[_K_STATES])
+    n = np.int64(ctl[_K_N])
+    states = ctl[a:a + 12 * n].reshape((n, 12))
+    a = np.int64(ctl[_K_LOGAT])
+    cap = np.int64(ctl[_K_LOGCAP])
+    log = ctl[a:a + 2 * cap].reshape((cap, 2))
+    return Wv, faces, posts, states, log
+
+
+@njit(cache=True)
+def _kit_head(ctl):  # pragma: no cover - compiled
+    """The depth port's wave components (nh, 6) in the kit's own array (:data:`_K_HEAD`)."""
+    a = np.int64(ctl[_K_HEAD])
+    nh = np.int64(ctl[_K_NHEAD])
+    return ctl[a:a + 6 * nh].reshape((nh, 6))
+
+
+@njit(cache=True)
+def _kit_snapshot(sk, save):  # pragma: no cover - compiled
+    """What a period changes saved (``save``) into the kit's snapshot, or restored from it:
+    the vehicle's state and tau6, the command, the sensors' st and schedule."""
+    ctl, buf, cmd, st, sched = sk[SK_CTL], sk[SK_BUF], sk[SK_CMD], sk[SK_ST], sk[SK_SCHED]
+    j = _K_SNAP
+    for i in range(B_TAU + 6):                # the state (19) and tau6 (6): buf's first items
+        if save:
+            ctl[j] = buf[i]
+        else:
+            buf[i] = ctl[j]
+        j += 1
+    for i in range(cmd.shape[0]):
+        if save:
+            ctl[j] = cmd[i]
+        else:
+            cmd[i] = ctl[j]
+        j += 1
+    for i in range(st.shape[0]):
+        if save:
+            ctl[j] = st[i]
+        else:
+            st[i] = ctl[j]
+        j += 1
+    for a in range(sched.shape[0]):
+        for b in range(sched.shape[1]):
+            if save:
+                ctl[j] = sched[a, b]
+            else:
+                sched[a, b] = np.int64(ctl[j])
+            j += 1
+
+
+@njit(cache=True)
+def capture_owed_nb(k, n, dt_ms, cap, per, lat):  # pragma: no cover - compiled
+    """A sonar capture due in the period of ``n`` ticks after tick ``k`` (the next capture at
+    ``cap`` ms, every ``per`` ms, delivered ``lat`` ms after it: :meth:`Simulator._capture`)
+    as a kit may owe it: its tick's index in the period (the first whose time ``t`` has
+    ``t >= cap - 1e-9``, as :meth:`Simulator._after_ticks` judges), the next capture's time
+    after it (``cap`` advanced past ``t`` as ``_capture`` advances it) and its delivery's
+    time; the index is -1 when it cannot be owed: no sonar period, its delivery within the
+    period (a latency under the period's rest), or a second capture within the period."""
+    if not per > 0.0:
+        return -1, cap, 0.0
+    t_last = (k + n) * dt_ms
+    for i in range(n):
+        t = (k + 1 + i) * dt_ms
+        if t >= cap - 1e-9:
+            nc = cap
+            while nc <= t + 1e-9:
+                nc += per
+            d = t + lat
+            if not (t_last < nc - 1e-9 and t_last < d):
+                return -1, cap, 0.0
+            return i, nc, d
+    return -1, cap, 0.0
+
+
+@njit(cache=True)
+def sonar_bound_nb(k, n, dt_ms, cap, due, per, lat, limit):  # pragma: no cover - compiled
+    """The periods of ``n`` ticks from tick ``k`` that a kit runs before its sonar stops it
+    (:func:`sim_tick_nb`'s rule: a delivery due, a capture it cannot owe, a second capture
+    while one is owed), at most ``limit``; ``cap``, ``due``, ``per``, ``lat`` as the kit's
+    (ms)."""
+    if cap == np.inf and due == np.inf:
+        return limit
+    owed = False
+    for j in range(limit):
+        kk = k + j * n
+        t_last = (kk + n) * dt_ms
+        if not t_last < cap - 1e-9:
+            if owed:
+                return j
+            i, cap, d = capture_owed_nb(kk, n, dt_ms, cap, per, lat)
+            if i < 0:
+                return j
+            owed = True
+            due = min(due, d)
+        if not t_last < due:
+            return j
+    return limit
+
+
+@njit(cache=True)
+def sim_tick_nb(sk, rows):  # pragma: no cover - compiled
+    """One control period of the simulator in a stretch, exactly as ``SimLink.advance``
+    (:meth:`Simulator.step` of the period's physics ticks) and ``SimLink.poll`` leave it,
+    on the kit's arrays (:class:`SimKit`): the held command (disarmed: zero; a command
+    waiting clipped and held, :func:`clip_command_nb`), the ticks (:func:`sim.dynamics.
+    rk4_ticks_nb`), the sensors' rows of the ticks (:func:`sim.sensors.sensor_ticks_nb`,
+    the columns of ``sim.sensors._ROW``) written to ``rows[:m]``, and their devices and
+    times into the kit's log (the link's health: :meth:`sim.link.SimLink.note_stretch`).
+
+    Returns
+    -------
+    int
+        m >= 0, the rows written; or a code < 0 (:data:`SIM_SONAR` ...) having changed
+        nothing (the state, command, sensors and log as before the call): the driver then
+        steps that period in Python (``SimLink.note_stretch``, then ``SimLink.advance``).
+    """
+    ctl, cmd, buf = sk[SK_CTL], sk[SK_CMD], sk[SK_BUF]
+    if ctl[_K_STAMP] != _KIT_STAMP:
+        return SIM_STALE
+    k = np.int64(ctl[_K_K])
+    n = np.int64(ctl[_K_N])
+    dt_ms = np.int64(buf[B_DTMS])
+    t_last = (k + n) * dt_ms                  # the period's last tick, ms
+    # a capture in the period is owed (rendered at the kit's end: end_stretch) where it can
+    # be; a delivery in it is Python's (Simulator.step's _after_ticks, the frame a sample)
+    owe, cap, due = -1, ctl[_K_CAP_MS], ctl[_K_DUE_MS]
+    if not t_last < cap - 1e-9:
+        if ctl[_K_OWED] != 0.0:
+            return SIM_SONAR
+        owe, cap, d = capture_owed_nb(k, n, dt_ms, cap, ctl[_K_SONAR_PER], ctl[_K_LAT_MS])
+        if owe < 0:
+            return SIM_SONAR
+        due = min(due, d)
+    if not t_last < due:
+        return SIM_SONAR
+    if not t_last / 1000.0 < ctl[_K_STOP_T]:
+        return SIM_STOP
+    if rows.shape[1] != 8:                    # (sim.sensors._ROW)
+        return SIM_SHORT
+    _kit_snapshot(sk, True)
+    tau6 = buf[B_TAU:B_TAU + 6]
+    if ctl[_K_ARMED] == 0.0:                  # (Simulator.step disarmed: zero, nothing waits)
+        tau6[:] = 0.0
+        cmd[_C_NEW] = 0.0
+    if cmd[_C_NEW] != 0.0:
+        clip_command_nb(cmd, tau6)
+    Wv, faces, posts, states, log = _kit_parts(ctl)
+    done, near, failed = rk4_ticks_nb(buf, Wv, k, n, faces, posts, states)
+    if done != n or near or failed:
+        _kit_snapshot(sk, False)
+        return SIM_FAILED if failed else SIM_NEAR
+    i, m, short = sensor_ticks_nb(states, k + 1, dt_ms, sk[SK_ST], sk[SK_SCHED], sk[SK_NOISE], rows, 0, 0)
+    L = np.int64(ctl[_K_LOG])
+    if short >= 0 or L + m + 1 > log.shape[0]:   # (room kept for the period's command)
+        _kit_snapshot(sk, False)
+        return SIM_SHORT
+    st = sk[SK_ST]
+    if st[_HEAD] != 0.0:                      # the depth rows left without the wave head
+        W, h, sd = _kit_head(ctl), ctl[_K_HEAD_H], st[_DEPTH_SD]
+        for r in range(m):
+            if rows[r, 0] == 3.0:             # (SensorSuite._depth_with_head's rule)
+                z = rows[r, 2] + wave_pressure_head_nb(rows[r, 1], rows[r, 4], rows[r, 5],
+                                                       rows[r, 2], W, h)
+                rows[r, 2] = depth_reading_nb(z, sd, rows[r, 3])
+    for r in range(m):
+        log[L + r, 0] = rows[r, 0]
+        log[L + r, 1] = rows[r, 1]
+    ctl[_K_LOG] = L + m
+    if owe >= 0:                              # the capture owed: its time and state
+        ctl[_K_OWED] = 1.0
+        ctl[_K_OWE_T] = (k + 1 + owe) * dt_ms
+        for c in range(12):
+            ctl[_K_OWE_X + c] = states[owe, c]
+        ctl[_K_CAP_MS] = cap
+        ctl[_K_DUE_MS] = due
+    ctl[_K_K] = k + n
+    ctl[_K_PERIODS] += 1.0
+    ctl[_K_M] = m
+    return m
+
+
+@njit(cache=True)
+def send_tau_nb(sk, tau):  # pragma: no cover - compiled
+    """``SimLink.send_tau(tau)`` in a stretch: the command X, Y, Z (N), N (N m), ``tau``
+    (4,) float64, checked (4 finite numbers) and held as :meth:`Simulator.set_tau` holds it
+    (:func:`hold_command_nb`, the one rule), its time (the simulator's now) into the kit's
+    log (the link's commands' times). Returns 0, or :data:`SIM_TAU` (not finite) /
+    :data:`SIM_SHORT` (the log full) / :data:`SIM_STALE` having changed nothing."""
+    X, Y, Z, N = tau[0], tau[1], tau[2], tau[3]
+    if not math.isfinite(X + Y + Z + N):      # (set_tau's test; a finite overflow passes)
+        if not (math.isfinite(X) and math.isfinite(Y) and math.isfinite(Z) and math.isfinite(N)):
+            return SIM_TAU
+    ctl = sk[SK_CTL]
+    if ctl[_K_STAMP] != _KIT_STAMP:
+        return SIM_STALE
+    L = np.int64(ctl[_K_LOG])
+    if L >= np.int64(ctl[_K_LOGCAP]):
+        return SIM_SHORT
+    log = _kit_parts(ctl)[4]
+    hold_command_nb(sk[SK_CMD], ctl[_K_ARMED] != 0.0, X, Y, Z, N)
+    log[L, 0] = _LOG_THRUSTERS
+    log[L, 1] = np.int64(ctl[_K_K]) * np.int64(sk[SK_BUF][B_DTMS]) / 1000.0   # (VehicleModel.t)
+    ctl[_K_LOG] = L + 1
+    return 0
+
+
+@njit(cache=True)
+def kit_time_nb(sk):  # pragma: no cover - compiled
+    """The simulator's time in a stretch, s (``SimLink.now``: k dt_ms / 1000)."""
+    return np.int64(sk[SK_CTL][_K_K]) * np.int64(sk[SK_BUF][B_DTMS]) / 1000.0
+
+
 def _vec(name: str, v: Any, n: int) -> np.ndarray:
     a = np.asarray(v, dtype=float)
     if a.shape != (n,):
@@ -322,6 +668,11 @@ class Simulator:
         self._current0 = world.current.velocity_ned()
         self._obstacles = _obstacles(world, self.hull_radius_m, self.hull_half_axis_m)
         self._rows = np.empty((2, 12))      # the states of one step call's ticks
+        #: the stretch's kit made last, its own array and what it was made for (n, periods,
+        #: faces, posts, the wave table, the depth port's wave components: :meth:`stretch_kit`)
+        self._kit: tuple | None = None
+        self._kit_ctl = np.zeros(0)
+        self._kit_key: tuple = (0, 0, None, None, None, None)
         self._state_view = self._model.x[0:12]
         self._state_view.flags.writeable = False
         self._after_ticks(self._model.k, self._model.x[0:12].reshape(1, 12))
@@ -498,17 +849,12 @@ class Simulator:
                 X, Y, Z, N = _floats4(v)      # its ValueError
         else:
             X, Y, Z, N = _floats4(tau4)
-        cmd = self._cmd
+        # the command waits in cmd (hold_command_nb, the stretch's rule too): clip_command_nb
+        # clips and holds it, in the compiled step before its ticks (step_ticks_nb) or here
+        # with the thrusters' shape or a fault
+        _hold_command(self._cmd, self._armed, X, Y, Z, N)
         if not self._armed:
-            cmd[_C_NEW:] = 0.0                # held zero, nothing saturated
             return
-        # the command waits in cmd: clip_command_nb clips and holds it, in the compiled step
-        # before its ticks (step_ticks_nb) or here with the thrusters' shape or a fault
-        cmd[_C_IN] = X
-        cmd[_C_IN + 1] = Y
-        cmd[_C_IN + 2] = Z
-        cmd[_C_IN + 3] = N
-        cmd[_C_NEW] = 1.0
         if not self._thr_ideal or self._thr_fault is not None:
             self._settle()
 
@@ -745,3 +1091,160 @@ class Simulator:
         measurement time (sonar frames: capture time; they arrive ``latency_s`` later)."""
         out, self._out = self._out, []
         return out
+
+    # ------------------------------------------------------------------ the stretch
+    def stretch_kit(self, n: int, stop_t: float = math.inf,
+                    periods: int = STRETCH_PERIODS) -> SimKit | None:
+        """The arrays for a stretch of control periods of ``n`` physics ticks each
+        (:func:`sim_tick_nb`, :func:`send_tau_nb`), or None where a stretch is not exact:
+        no sensors, a scanning sonar, thrusters not ideal or a thruster fault (the shaped
+        command is Python's, :meth:`_settle`), a depth port's wave head of waves that cannot
+        be realised (the per-period path raises its error). The depth port's wave head
+        (``SensorConfig.depth_wave_pressure``) is added in the kit's period as
+        :meth:`sim.sensors.SensorSuite._depth_with_head` adds it (the one compiled rule,
+        :func:`sim.waves.wave_pressure_head_nb`): a kit's depth rows are finished readings.
+
+        The kit works on the simulator's own arrays from now until :meth:`end_stretch`
+        (``SimLink.note_stretch``), which puts the tick counter and the rest of the
+        simulator's Python state as the per-period path leaves them; in between nothing
+        else may step or command the simulator. Its sensors' noise is drawn ahead here for
+        ``periods`` periods (:meth:`sim.sensors.SensorSuite.draw_ahead`) and its log holds
+        at least that many periods' rows and commands (a period past it returns
+        :data:`SIM_SHORT`). The kit's own array is made again only when it needs more room or
+        the world, the waves or the period changed; the kit (a tuple, :data:`SK_CTL` ...)
+        is the one made last, refreshed. A period ending at or after ``stop_t`` (s) returns
+        :data:`SIM_STOP` (a fault's next change: ``SimLink.stretch_kit``).
+
+        Parameters
+        ----------
+        n : int
+            Physics ticks a control period, >= 1.
+        stop_t : float
+            The kit's stop time, s.
+        periods : int
+            The periods the kit is made for, >= 1.
+        """
+        sensors = self.sensors
+        if (sensors is None or self.scanner is not None or not self._thr_ideal
+                or self._thr_fault is not None):
+            return None
+        if not _kernels_checked:
+            _fresh_kernels()
+        last = self._kit_ctl
+        if last.shape[0] and (last[_K_PERIODS] or last[_K_LOG] or last[_K_OWED]):
+            raise RuntimeError("stretch_kit: the last kit was not ended (SimLink.note_stretch): "
+                               "its periods, their samples' times or a capture would be lost")
+        if sensors._world is not self.world:
+            sensors.set_world(self.world)
+        head = None
+        if sensors._head:
+            try:
+                head = sensors.head_components(self.world)
+            except ValueError:                # (the per-period path raises it at its sample)
+                return None
+        faces, posts = self._obstacle_rows()
+        key = self._kit_key
+        if (key[0] != n or key[1] < periods or key[2] is not faces or key[3] is not posts
+                or key[4] is not self._model.Wv or key[5] is not head):
+            n, periods = int(n), int(periods)
+            if n < 1 or periods < 1:
+                raise ValueError(f"stretch_kit: n={n} and periods={periods} must be >= 1")
+            # (room for at least STRETCH_PERIODS: a shorter stretch's kit is the same array)
+            self._kit_arena(n, max(periods, key[1], STRETCH_PERIODS), faces, posts, head)
+        sensors.draw_ahead(int(periods) * n * self.dt_ms)
+        kit = self._kit
+        if kit is None or kit[SK_NOISE] is not sensors._noise:    # (noise drawn: a new array)
+            kit = self._kit = (self._kit_ctl, self._cmd, self._model._buf, sensors._st,
+                               sensors._sched, sensors._noise)
+        ctl = self._kit_ctl
+        ctl[_K_K] = self._model.k
+        ctl[_K_ARMED] = 1.0 if self._armed else 0.0
+        cap, due, per, lat = self._sonar_times()
+        ctl[_K_CAP_MS], ctl[_K_DUE_MS], ctl[_K_SONAR_PER], ctl[_K_LAT_MS] = cap, due, per, lat
+        ctl[_K_OWED] = 0.0
+        ctl[_K_STAMP] = _KIT_STAMP
+        ctl[_K_STOP_T] = stop_t
+        ctl[_K_PERIODS] = ctl[_K_M] = ctl[_K_LOG] = 0.0
+        return kit
+
+    def _kit_arena(self, n: int, periods: int, faces: np.ndarray, posts: np.ndarray,
+                   head: WaveComponents | None) -> None:
+        """The kit's own array for periods of ``n`` ticks, ``periods`` of them (:data:`_K_K`
+        ...): the wave table, faces, posts and the depth port's wave components (``head``)
+        copied in, room for the states and the log."""
+        sensors = self.sensors
+        sched, st, Wv = sensors._sched, sensors._st, self._model.Wv
+        per = sum(n * self.dt_ms // int(p) + 1 for p in sched[:, 0].tolist() if p)
+        cap = periods * (per + 1)                # (a period's rows and its command)
+        at = _K_SNAP + B_TAU + 6 + _C_SIZE + st.shape[0] + sched.size
+        parts = [(_K_WV, _K_NWV, Wv), (_K_FACES, _K_NFACES, faces), (_K_POSTS, _K_NPOSTS, posts),
+                 (_K_STATES, _K_N, np.zeros((n, 12))), (_K_LOGAT, _K_LOGCAP, np.zeros((cap, 2))),
+                 (_K_HEAD, _K_NHEAD, np.zeros((0, 6)) if head is None else head.table())]
+        ctl = np.zeros(at + sum(p[2].size for p in parts))
+        for where, count, a in parts:
+            ctl[where], ctl[count] = at, a.shape[0]
+            ctl[at:at + a.size] = a.ravel()
+            at += a.size
+        ctl[_K_HEAD_H] = math.nan if head is None else float(head.depth_m)
+        self._kit_ctl, self._kit = ctl, None
+        self._kit_key = (n, periods, faces, posts, Wv, head)
+
+    def stretch_bound(self, period: float) -> int:
+        """The control periods of ``period`` s from now that a stretch may run before the
+        sonar stops it (:func:`sonar_bound_nb`, :func:`sim_tick_nb`'s rule: a frame's
+        delivery is a Python period, :meth:`_after_ticks`; a capture is owed by the kit and
+        rendered at its end); 0 with a scanning sonar or no sensors, a large number (2**31)
+        with no sonar."""
+        n = round(period * 1000.0 / self.dt_ms)
+        if self.scanner is not None or self.sensors is None or n < 1:
+            return 0
+        cap, due, per, lat = self._sonar_times()
+        return sonar_bound_nb(self._model.k, n, self.dt_ms, cap, due, per, lat, 2 ** 31)
+
+    def _sonar_times(self) -> tuple[float, float, float, float]:
+        """The next capture's time, the first pending delivery's, the capture period and the
+        latency, ms (inf, inf, 0, 0 without a sonar; the delivery inf with none pending)."""
+        pending = self._pending
+        due = float(pending[0][0]) if pending else math.inf
+        if self.sonar is None:
+            return math.inf, due, 0.0, 0.0
+        return (float(self._next_capture_ms), due, float(self._sonar_period_ms),
+                float(self._sonar_latency_ms))
+
+    def end_stretch(self, sk: SimKit) -> np.ndarray:
+        """A stretch's end (or break) on the kit ``sk``: the simulator's Python state as the
+        per-period path leaves it (the tick counter, no contact after a period done, the
+        sensors' rows of the last period, the sonar's capture a period owed rendered from its
+        tick's state: :meth:`_capture`, the frame held for its delivery; the sonar's stream
+        drawn by nothing else, its draws are the per-period path's); the kit is ended (every later period returns
+        :data:`SIM_STOP`). Returns the kit's log rows ((L, 2): device, time s) for the
+        link's health, and empties it."""
+        ctl = sk[SK_CTL]
+        if ctl[_K_PERIODS]:
+            self._model.k = int(ctl[_K_K])
+            self._in_contact = False
+            self.sensors._m = int(ctl[_K_M])
+            ctl[_K_PERIODS] = 0.0
+        if ctl[_K_OWED]:                      # the capture a period owed, rendered now
+            ctl[_K_OWED] = 0.0
+            self._capture(int(ctl[_K_OWE_T]), ctl[_K_OWE_X:_K_OWE_X + 12].copy())
+        ctl[_K_STOP_T] = -math.inf
+        L = int(ctl[_K_LOG])
+        ctl[_K_LOG] = 0.0
+        a = int(ctl[_K_LOGAT])
+        return ctl[a:a + 2 * L].reshape(L, 2)
+
+
+def _periods_before(k: int, n: int, dt_ms: int, limit: float) -> int:
+    """The periods j = 1, 2, ... of ``n`` ticks from tick ``k`` whose last tick's time
+    ``(k + j n) dt_ms`` (ms) is before ``limit`` (ms), counted while they are (2**31 for
+    an infinite limit)."""
+    if limit == math.inf:
+        return 2 ** 31
+    step = n * dt_ms
+    j = max(0, int((limit - k * dt_ms) // step))
+    while j > 0 and not (k + j * n) * dt_ms < limit:
+        j -= 1
+    while (k + (j + 1) * n) * dt_ms < limit:
+        j += 1
+    return j
