@@ -2,6 +2,7 @@
 
     .venv/bin/python bench/bench_replay.py [--repeats N] [--duration S] [--recording X.mcap]
                                            [--phases] [--compare-rev REV] [--jobs 1|2] [--whole N]
+                                           [--profile]
 
 Records paper-calm (seed 1, ``--duration`` simulated seconds, default 60) to a temporary
 MCAP file (or takes ``--recording``), then, in one process:
@@ -27,6 +28,12 @@ frame's detection in a second process, tools/replay_ahead.py; default as the CLI
 inputs are frozen out of the garbage collector's sight as the CLI freezes them. ``--whole N``
 (with ``--compare-rev``) also times N whole ``sonarservo replay`` processes of each tree,
 alternated: their CPU (the child's included), wall time and own ``x_real_time``.
+
+``--profile`` profiles one replay with ``cProfile.Profile(time.thread_time)`` (its reading
+and the replay after a warm-up) and splits its CPU a tick: reading the file, decoding the
+frames, the samples' objects, the rows for the engine's quiet tick, the engine's Python ticks
+and their frames' detection, its quiet ticks, the loop's own, comparing (``profile_split``).
+``SONARSERVO_STRETCH=0`` in the environment turns the quiet tick off (here as in the CLI).
 
 Timings on a shared machine are noisy: compare medians and ratios, not single figures.
 """
@@ -153,6 +160,72 @@ def phases(inputs, repeats: int) -> dict[str, float]:
     return {k: v / n * 1e6 for k, v in acc.items()}
 
 
+def _cum(stats, fn) -> tuple[float, int]:
+    """The cumulative time (s) and calls of the function ``fn`` in a cProfile's stats."""
+    code = getattr(fn, "__code__", None)
+    if code is None:
+        return 0.0, 0
+    key = (code.co_filename, code.co_firstlineno, code.co_name)
+    row = stats.get(key)
+    return (row[3], row[1]) if row else (0.0, 0)
+
+
+def profile_split(path: Path, jobs: int) -> dict:
+    """CPU us a tick (``cProfile.Profile(time.thread_time)``: this thread's CPU, a second
+    process's detection outside it) of a whole replay, reading to comparing: reading the file
+    (the MCAP reader, the messages' JSON), decoding the frames (base64, PNG), building the
+    samples' objects, cutting into ticks, the samples as rows (the first replay through the
+    engine's quiet tick), the engine's Python ticks less their frames, the frames' detection,
+    the engine's quiet ticks, the replay loop's own, comparing; and the profile's Python calls
+    a tick. The profiler's own cost is in every figure (~1 us a call): read the shares."""
+    import cProfile
+    import gc
+    import pstats
+    import core.engine as ce
+    import tools.replay as tr
+    from core.recording import codec, reader
+    prof = cProfile.Profile(time.thread_time)
+    prof.enable()
+    inputs = _load(path, jobs)
+    prof.disable()
+    gc.freeze()
+    load = pstats.Stats(prof).stats
+    tr.replay(inputs, jobs=jobs)   # warm-up: kernels, caches (and the rows made)
+    inputs.rows = None             # the rows made again, in the profile
+    prof = cProfile.Profile(time.thread_time)
+    prof.enable()
+    rep = tr.replay(inputs, jobs=jobs)
+    prof.disable()
+    if getattr(inputs, "ahead", None) is not None:
+        inputs.ahead.close()
+    run = pstats.Stats(prof).stats
+    n = rep["ticks"]
+    whole_load = _cum(load, tr._load_inputs)[0]
+    read = _cum(load, reader.read_recording)[0]
+    frames_dec = _cum(load, codec.frame_from_json)[0]
+    samples = _cum(load, codec.sample_from_json)[0]
+    tick, n_tick = _cum(run, ce.Engine.tick)
+    detect = _cum(run, ce.Engine._process_frame)[0]
+    quiet_fn = getattr(ce.Engine, "quiet_tick", None)
+    quiet, n_quiet = _cum(run, quiet_fn) if quiet_fn is not None else (0.0, 0)
+    loop = _cum(run, tr._run)[0]
+    rows = _cum(run, tr.tick_rows)[0]
+    compare = _cum(run, tr.compare)[0]
+    parts = {"reading the file (MCAP reader, the messages' JSON)": read,
+             "decoding the frames (base64, PNG)": frames_dec,
+             "building the samples' objects": samples,
+             "cutting into ticks (load_inputs' own)": whole_load - read - frames_dec - samples,
+             "the samples as rows (tick_rows)": rows,
+             f"the engine's Python ticks less their frames ({n_tick} ticks)": tick - detect,
+             "the frames' detection (Engine._process_frame)": detect,
+             f"the engine's quiet ticks ({rep.get('quiet_ticks', 0)} done quiet of {n_quiet})": quiet,
+             "the replay loop's own (_run less the ticks)": loop - tick - quiet,
+             "comparing recorded with replayed": compare}
+    calls = sum(r[1] for r in run.values())
+    return {"us": {k: v / n * 1e6 for k, v in parts.items()}, "calls_a_tick": calls / n,
+            "loop_us": loop / n * 1e6, "exact": rep["exact"], "ticks": n}
+
+
 def _load(path: Path, jobs: int):
     """``load_inputs`` as ``sonarservo replay --jobs JOBS`` calls it (a tree whose replay has
     no ``jobs``: as it calls it)."""
@@ -227,6 +300,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--whole", type=int, default=0, metavar="N",
                     help="also time N whole `sonarservo replay` processes of each tree (with "
                          "--compare-rev), alternated: CPU of the process and its child")
+    ap.add_argument("--profile", action="store_true",
+                    help="profile one replay (cProfile on the thread's CPU clock) and split it: "
+                         "reading, decoding, the samples' objects and rows, the engine's ticks, "
+                         "detection, the loop, comparing")
     ap.add_argument("--json", action="store_true", help=argparse.SUPPRESS)  # (the compare child)
     ap.add_argument("--root", help=argparse.SUPPRESS)  # the tree measured (read at import)
     args = ap.parse_args(argv)
@@ -246,6 +323,15 @@ def main(argv: list[str] | None = None) -> int:
         load = (math.nan,) * 3
     if args.json:
         print(json.dumps(run(args)))
+        return 0
+    if args.profile:
+        pr = profile_split(Path(args.recording), args.jobs)
+        print(f"profile of a replay of {args.recording} ({pr['ticks']} ticks, jobs {args.jobs}, "
+              f"exact {pr['exact']}): CPU us a tick under cProfile (thread time), "
+              f"{pr['calls_a_tick']:.0f} Python calls a tick in the replay; the loop "
+              f"{pr['loop_us']:.1f} us a tick")
+        for k, v in pr["us"].items():
+            print(f"    {v:7.1f} us/tick  {k}")
         return 0
     print(f"{os.cpu_count()} CPUs, load average {load[0]:.1f} {load[1]:.1f} {load[2]:.1f}")
     if not args.compare_rev:

@@ -47,6 +47,7 @@ import csv
 import gc
 import json
 import math
+import os
 import sys
 import tempfile
 import time
@@ -58,6 +59,7 @@ import numpy as np
 
 from core.clock import warm_engine
 from core.jsonable import jsonable
+from core.messages import AttitudeSample, DepthSample, DvlSample, GyroSample
 from core.recording import codec
 from core.recording.base import EngineRecorder
 from core.recording import schemas as S
@@ -86,6 +88,9 @@ class _Tick:
     frames_skipped: int = 0
     frames_damaged: int = 0     # recorded frames that do not decode: skipped
     samples_damaged: int = 0    # other recorded samples that do not decode: skipped
+    #: the samples as rows (:func:`sample_row`; a view of ``Inputs.rows``), or None when one
+    #: of them is of a kind a row cannot carry (a frame, the autopilot's...): a Python tick
+    rows: np.ndarray | None = None
 
 
 @dataclass
@@ -106,6 +111,10 @@ class Inputs:
     #: the second process that runs the first half of each frame's detection ahead
     #: (tools.replay_ahead; load_inputs with jobs=2), or None
     ahead: Any = None
+    #: every row-able tick's samples as rows, one block (:func:`tick_rows`; each such tick's
+    #: ``rows`` a view of its part), shape (n, ROW_COLUMNS); made by the first replay that
+    #: uses the engine's quiet tick (None until then)
+    rows: np.ndarray | None = None
 
 
 #: what a replay reads of a recording: its inputs, configuration, start state, commands and
@@ -241,6 +250,59 @@ def _t_text(d: Any, m: Any) -> str:
         return f"{t:.3f} s"
     return f"log time {m.log_time} ns"
 
+#: the columns of a sample's row, the layout of the simulator's sensors' rows
+#: (``sim.sensors``) that the engine's quiet tick takes (``Engine.quiet_tick``): column 0 the
+#: kind (0 DVL, 1 gyro, 2 attitude, 3 depth), 1 the time (s), then the values (DVL u, v, w m/s
+#: and altitude m; gyro r rad/s; attitude phi, theta, psi rad; depth z m), column 6 the DVL's
+#: bottom lock (1.0 valid); the others 0
+ROW_COLUMNS = 8
+_NAN = math.nan
+
+
+def sample_row(s: Any) -> tuple | None:
+    """The row of the recorded sample ``s`` (:data:`ROW_COLUMNS` floats), or None when a row
+    cannot carry it exactly: a sample of another kind (a frame, the autopilot's state or text,
+    a device's refusal), a gyro sample marked invalid (a row's gyro is valid), a DVL sample
+    whose lock is not a plain bool, or an invalid one with a velocity or altitude that is a
+    number (an invalid row's are NaN). A row gives back a sample equal to ``s`` field by
+    field (its floats to the bit; ``tests/test_replay_quiet.py``)."""
+    typ = type(s)
+    if typ is GyroSample:
+        return (1.0, s.t, s.r, 0.0, 0.0, 0.0, 0.0, 0.0) if s.valid is True else None
+    if typ is DvlSample:
+        if s.valid is True:
+            return (0.0, s.t, s.u, s.v, s.w, s.altitude, 1.0, 0.0)
+        if s.valid is False and s.u != s.u and s.v != s.v and s.w != s.w and s.altitude != s.altitude:
+            return (0.0, s.t, _NAN, _NAN, _NAN, _NAN, 0.0, 0.0)
+        return None
+    if typ is AttitudeSample:
+        return (2.0, s.t, s.phi, s.theta, s.psi, 0.0, 0.0, 0.0)
+    if typ is DepthSample:
+        return (3.0, s.t, s.z, 0.0, 0.0, 0.0, 0.0, 0.0)
+    return None
+
+
+def tick_rows(ticks: list[_Tick]) -> np.ndarray:
+    """The rows of every tick whose samples all have one (:func:`sample_row`), in one block
+    (float64, shape (n, :data:`ROW_COLUMNS`)); each such tick's ``rows`` set to its part of
+    it (a view, in the samples' order), the others' left None."""
+    flat: list[tuple] = []
+    spans = []
+    for tk in ticks:
+        at = len(flat)
+        for s in tk.samples:
+            r = sample_row(s)
+            if r is None:
+                del flat[at:]
+                break
+            flat.append(r)
+        else:
+            spans.append((tk, at, len(flat)))
+    block = np.array(flat, dtype=np.float64).reshape(len(flat), ROW_COLUMNS)
+    for tk, a, b in spans:
+        tk.rows = block[a:b]
+    return block
+
 
 class ReplayLink:
     """The recorded link, tick by tick (:mod:`core.link` interface); thrust goes nowhere."""
@@ -279,6 +341,21 @@ class ReplayLink:
         pass
 
 
+#: the estimate's fields a replay compares and keeps (of its tick records' ``estimate``)
+ESTIMATE_COMPARED = ("x", "psi", "z", "ydot")
+
+
+def quiet_record(mode: str, rec: list) -> dict:
+    """The compared fields of the tick record of a quiet tick (``_Collect.write_quiet``):
+    the estimate's NaN and infinities None, as the record's rule has them
+    (:func:`core.recording.base.estimate_record`)."""
+    isfinite = math.isfinite
+    x, psi, z, ydot = rec[0], rec[1], rec[2], rec[3]
+    return {"mode": mode, "tau": rec[5:9],
+            "estimate": {"x": x if isfinite(x) else None, "psi": psi if isfinite(psi) else None,
+                         "z": z if isfinite(z) else None, "ydot": ydot if isfinite(ydot) else None}}
+
+
 class _Collect(EngineRecorder):
     """What the replayed engine records, the compared fields only.
 
@@ -301,6 +378,12 @@ class _Collect(EngineRecorder):
     def write_tick(self, t: float, parts: tuple, to_record: Callable[..., dict]) -> None:
         self._ticks.append((t, parts, to_record))
 
+    def write_quiet(self, t: float, mode: str, rec: list) -> None:
+        """A tick the engine did quiet (``Engine.quiet_tick``; it records nothing then): its
+        mode and what it hands out (``rec``: the estimate's x, psi, z, ydot, the along-wall
+        speed in force, the thrust sent (4))."""
+        self._ticks.append((t, (mode, rec), quiet_record))
+
     def write_fix(self, fix: Any, to_record: Callable[[Any], dict]) -> None:
         self._fixes.append((fix, to_record))
 
@@ -315,7 +398,9 @@ class _Collect(EngineRecorder):
             ticks = []
             for t, parts, to_record in self._ticks:
                 rec = to_record(*parts)   # Python floats (NaN None): what the JSON reads back as
-                ticks.append({"t": t, "mode": rec["mode"], "estimate": rec["estimate"], "tau": rec["tau"]})
+                est = rec["estimate"]
+                ticks.append({"t": t, "mode": rec["mode"], "tau": rec["tau"], "estimate": None
+                              if est is None else {k: est[k] for k in ESTIMATE_COMPARED}})
             fixes = []
             for fix, to_record in self._fixes:
                 t, rec = fix.t, to_record(fix)
@@ -326,7 +411,8 @@ class _Collect(EngineRecorder):
 
     @property
     def ticks(self) -> list[dict]:
-        """The tick records' compared fields: t, mode, estimate, tau."""
+        """The tick records' compared fields: t, mode, estimate (its compared fields,
+        :data:`ESTIMATE_COMPARED`), tau."""
         return self._build()[0]
 
     @property
@@ -336,11 +422,16 @@ class _Collect(EngineRecorder):
 
 
 def _run(eng: Any, link: ReplayLink, col: _Collect, inputs: Inputs, apply: Callable,
-         progress: Callable[[int, int], None] | None, restored: bool) -> None:
+         progress: Callable[[int, int], None] | None, restored: bool,
+         quiet: Callable[[np.ndarray, int], bool] | None = None) -> int:
     """The engine's loop over the recorded ticks (what ``x_real_time`` times): the commands
     and health before the first tick, the arming of a recording begun armed, then each tick's
     commands and health before it, its link time, armed state and samples, the tick, and
-    what came after it."""
+    what came after it. ``quiet``: the engine's quiet tick (``Engine.quiet_tick(rows, m) ->
+    bool``), given a tick's samples as rows where they all have one (``_Tick.rows``; the
+    others tick the Python way, ``Engine.tick``); the engine records nothing in it, so its
+    tick record is made here, from what the quiet tick handed out (True) or from the engine
+    as the Python path that finished it left it (False). Returns the ticks done quiet."""
     apply(inputs.first)
     # a recording begun while the core was armed (the console's record key mid-run) holds no
     # arm command: its operator armed it before the first record. Only the operator's arm
@@ -350,28 +441,50 @@ def _run(eng: Any, link: ReplayLink, col: _Collect, inputs: Inputs, apply: Calla
             and inputs.ticks_rec[0].get("mode") not in (None, "DISARMED") and not eng.armed):
         eng.command({"op": "arm"})
     tick = eng.tick
-    if progress is None:
-        for tk in inputs.ticks:
-            if tk.before:
-                apply(tk.before)
-            # (the recording's own list: the engine reads a poll's samples, never changes them)
-            link.t, link.armed, link.samples = tk.t, tk.armed, tk.samples
-            tick()
-            if tk.after:
-                apply(tk.after)
-        return
-    missing = 0
+    write_quiet, write_tick, tick_record = col.write_quiet, col.write_tick, eng.tick_record
+    missing = done = 0
     for tk in inputs.ticks:
         if tk.before:
             apply(tk.before)
-        link.t, link.armed, link.samples = tk.t, tk.armed, tk.samples
-        missing += tk.frames_dropped + tk.frames_skipped + tk.frames_damaged
-        tick()
+        rows = tk.rows
+        link.t, link.armed = tk.t, tk.armed
+        if quiet is None or rows is None:
+            # (the recording's own list: the engine reads a poll's samples, never changes them)
+            link.samples = tk.samples
+            tick()
+        else:
+            eng.recorder = None   # (a quiet tick is one without a recorder)
+            try:
+                was_quiet = quiet(rows, rows.shape[0])
+            finally:
+                eng.recorder = col
+            if was_quiet:
+                done += 1
+                write_quiet(tk.t, eng.mode, _quiet_out(eng))
+            else:   # the record Engine.tick hands a recorder, of the tick Python finished
+                write_tick(tk.t, (eng.mode, eng._tick_samples, eng.estimate, eng.tau.tolist(),
+                                  eng.errors), tick_record)
         if tk.after:
             apply(tk.after)
-        if col.n_ticks % PROGRESS_EVERY == 0:
-            progress(col.n_ticks, missing)
-    progress(col.n_ticks, missing)
+        if progress is not None:
+            missing += tk.frames_dropped + tk.frames_skipped + tk.frames_damaged
+            if col.n_ticks % PROGRESS_EVERY == 0:
+                progress(col.n_ticks, missing)
+    if progress is not None:
+        progress(col.n_ticks, missing)
+    return done
+
+
+def _quiet_out(eng: Any) -> list:
+    """What the engine's last quiet tick handed out: the estimate's x, psi, z, ydot, the
+    along-wall speed in force, the thrust sent (4)."""
+    return eng.quiet_rec.tolist()
+
+
+def quiet_enabled(quiet: bool | None = None) -> bool:
+    """Whether a replay uses the engine's quiet tick: ``quiet`` if given, else unless the
+    environment's ``SONARSERVO_STRETCH`` is ``0`` (the stretch's one switch)."""
+    return os.environ.get("SONARSERVO_STRETCH", "1") != "0" if quiet is None else bool(quiet)
 
 
 def parse_sets(items: list[str]) -> dict:
@@ -424,14 +537,18 @@ def _with_scan(cfg: Any, values: dict) -> Any:
 
 
 def replay(inputs: Inputs, overrides: dict | None = None,
-           progress: Callable[[int, int], None] | None = None, jobs: int | None = None) -> dict:
+           progress: Callable[[int, int], None] | None = None, jobs: int | None = None,
+           quiet: bool | None = None) -> dict:
     """Run the engine on ``inputs`` with ``overrides``; the report (module docstring).
     ``progress(ticks, frames_missing)`` every :data:`PROGRESS_EVERY` ticks and at the end:
     the ticks replayed so far, and the sonar frames among them the recording lacks (dropped,
     skipped or damaged: the replay cannot be exact on them). ``jobs``: 1 detects every
     frame in this process; None or 2: the first half of each frame's detection runs ahead
     in the second process ``inputs.ahead`` when :func:`load_inputs` forked one
-    (:mod:`tools.replay_ahead`; the same report either way)."""
+    (:mod:`tools.replay_ahead`; the same report either way). ``quiet`` (default: unless
+    ``SONARSERVO_STRETCH=0``, :func:`quiet_enabled`): the ticks whose samples rows carry go
+    through the engine's quiet tick (``Engine.quiet_tick``) where the engine has one (the
+    same report either way; ``quiet_ticks`` counts those it did quiet)."""
     from core.engine import Engine
     overrides = dict(overrides or {})
     scan_over = {k: overrides.pop(k) for k in [k for k in overrides if k.startswith(SCAN_PREFIX)]}
@@ -486,9 +603,13 @@ def replay(inputs: Inputs, overrides: dict | None = None,
     if ahead is not None:   # the first half of each frame's detection in the second process
         ahead.start(eng.detector, eng.config.mount)
         eng.detector.ahead = ahead
+    qtick = getattr(eng, "quiet_tick", None) if quiet_enabled(quiet) else None
+    if qtick is not None and inputs.rows is None:   # (made once, outside the timed loop)
+        with gc_paused():
+            inputs.rows = tick_rows(inputs.ticks)
     try:
         w0 = time.perf_counter()
-        _run(eng, link, col, inputs, apply, progress, restored)
+        n_quiet = _run(eng, link, col, inputs, apply, progress, restored, qtick)
         wall = time.perf_counter() - w0
     finally:
         if ahead is not None:
@@ -517,7 +638,8 @@ def replay(inputs: Inputs, overrides: dict | None = None,
                 "frames_skipped": skipped, "frames_damaged": damaged,
                 "samples_damaged": samples_damaged, "damage": list(inputs.damage),
                 "cut": inputs.cut, "jobs": 2 if ahead is not None else 1,
-                "frames_detected_ahead": ahead.taken if ahead is not None else 0})
+                "frames_detected_ahead": ahead.taken if ahead is not None else 0,
+                "quiet": qtick is not None, "quiet_ticks": n_quiet})
     rep["ticks_unpaired"] = unpaired   # ticks recorded or replayed with no counterpart (damage)
     rep["series"] = {"recorded": recorded, "replayed": replayed,
                      "fixes_recorded": inputs.fixes_rec, "fixes_replayed": col.fixes}
