@@ -54,13 +54,11 @@ def stand_in_finished_in_python(self: Engine, rows: np.ndarray, m: int) -> bool:
 
 
 def stand_in_quiet(self: Engine, rows: np.ndarray, m: int) -> bool:
-    """A stand-in for a quiet tick done: the tick run the Python way, then what a quiet tick
-    hands out (``quiet_rec``: the estimate's x, psi, z, ydot, the along-wall speed in force,
-    the thrust sent) said as True: the replay makes the tick's record from that alone."""
+    """A stand-in for a quiet tick done: the tick run the Python way without the recorder
+    (the replay takes it off for a quiet tick), said as done quiet: the replay makes the
+    tick's record from the engine as the tick left it."""
+    assert self.recorder is None
     _python_then(self, rows, m)
-    est, yd = self.estimate, self.ydot_d_in_force
-    self.quiet_rec = np.array([est.x, est.psi, est.z, est.ydot, math.nan if yd is None else yd,
-                               *self.tau.tolist()])
     return True
 
 

@@ -341,21 +341,6 @@ class ReplayLink:
         pass
 
 
-#: the estimate's fields a replay compares and keeps (of its tick records' ``estimate``)
-ESTIMATE_COMPARED = ("x", "psi", "z", "ydot")
-
-
-def quiet_record(mode: str, rec: list) -> dict:
-    """The compared fields of the tick record of a quiet tick (``_Collect.write_quiet``):
-    the estimate's NaN and infinities None, as the record's rule has them
-    (:func:`core.recording.base.estimate_record`)."""
-    isfinite = math.isfinite
-    x, psi, z, ydot = rec[0], rec[1], rec[2], rec[3]
-    return {"mode": mode, "tau": rec[5:9],
-            "estimate": {"x": x if isfinite(x) else None, "psi": psi if isfinite(psi) else None,
-                         "z": z if isfinite(z) else None, "ydot": ydot if isfinite(ydot) else None}}
-
-
 class _Collect(EngineRecorder):
     """What the replayed engine records, the compared fields only.
 
@@ -378,12 +363,6 @@ class _Collect(EngineRecorder):
     def write_tick(self, t: float, parts: tuple, to_record: Callable[..., dict]) -> None:
         self._ticks.append((t, parts, to_record))
 
-    def write_quiet(self, t: float, mode: str, rec: list) -> None:
-        """A tick the engine did quiet (``Engine.quiet_tick``; it records nothing then): its
-        mode and what it hands out (``rec``: the estimate's x, psi, z, ydot, the along-wall
-        speed in force, the thrust sent (4))."""
-        self._ticks.append((t, (mode, rec), quiet_record))
-
     def write_fix(self, fix: Any, to_record: Callable[[Any], dict]) -> None:
         self._fixes.append((fix, to_record))
 
@@ -398,9 +377,7 @@ class _Collect(EngineRecorder):
             ticks = []
             for t, parts, to_record in self._ticks:
                 rec = to_record(*parts)   # Python floats (NaN None): what the JSON reads back as
-                est = rec["estimate"]
-                ticks.append({"t": t, "mode": rec["mode"], "tau": rec["tau"], "estimate": None
-                              if est is None else {k: est[k] for k in ESTIMATE_COMPARED}})
+                ticks.append({"t": t, "mode": rec["mode"], "estimate": rec["estimate"], "tau": rec["tau"]})
             fixes = []
             for fix, to_record in self._fixes:
                 t, rec = fix.t, to_record(fix)
@@ -411,8 +388,7 @@ class _Collect(EngineRecorder):
 
     @property
     def ticks(self) -> list[dict]:
-        """The tick records' compared fields: t, mode, estimate (its compared fields,
-        :data:`ESTIMATE_COMPARED`), tau."""
+        """The tick records' compared fields: t, mode, estimate, tau."""
         return self._build()[0]
 
     @property
@@ -428,10 +404,12 @@ def _run(eng: Any, link: ReplayLink, col: _Collect, inputs: Inputs, apply: Calla
     and health before the first tick, the arming of a recording begun armed, then each tick's
     commands and health before it, its link time, armed state and samples, the tick, and
     what came after it. ``quiet``: the engine's quiet tick (``Engine.quiet_tick(rows, m) ->
-    bool``), given a tick's samples as rows where they all have one (``_Tick.rows``; the
-    others tick the Python way, ``Engine.tick``); the engine records nothing in it, so its
-    tick record is made here, from what the quiet tick handed out (True) or from the engine
-    as the Python path that finished it left it (False). Returns the ticks done quiet."""
+    bool``: True when it was done compiled, False when Python did or finished it; either way
+    the engine's objects as ``Engine.tick`` leaves them), given a tick's samples as rows
+    where they all have one (``_Tick.rows``; the others tick the Python way, ``Engine.tick``).
+    A quiet tick is one without a recorder: the engine's is taken off for it, and its tick
+    record made here from the engine as the tick left it (the values ``Engine.tick`` hands
+    its recorder). Returns the ticks done quiet."""
     apply(inputs.first)
     # a recording begun while the core was armed (the console's record key mid-run) holds no
     # arm command: its operator armed it before the first record. Only the operator's arm
@@ -441,7 +419,7 @@ def _run(eng: Any, link: ReplayLink, col: _Collect, inputs: Inputs, apply: Calla
             and inputs.ticks_rec[0].get("mode") not in (None, "DISARMED") and not eng.armed):
         eng.command({"op": "arm"})
     tick = eng.tick
-    write_quiet, write_tick, tick_record = col.write_quiet, col.write_tick, eng.tick_record
+    write_tick, tick_record = col.write_tick, eng.tick_record
     missing = done = 0
     for tk in inputs.ticks:
         if tk.before:
@@ -455,15 +433,13 @@ def _run(eng: Any, link: ReplayLink, col: _Collect, inputs: Inputs, apply: Calla
         else:
             eng.recorder = None   # (a quiet tick is one without a recorder)
             try:
-                was_quiet = quiet(rows, rows.shape[0])
+                if quiet(rows, rows.shape[0]):
+                    done += 1
             finally:
                 eng.recorder = col
-            if was_quiet:
-                done += 1
-                write_quiet(tk.t, eng.mode, _quiet_out(eng))
-            else:   # the record Engine.tick hands a recorder, of the tick Python finished
-                write_tick(tk.t, (eng.mode, eng._tick_samples, eng.estimate, eng.tau.tolist(),
-                                  eng.errors), tick_record)
+            # the parts Engine.tick hands its recorder (tau as sent: zero when not)
+            write_tick(tk.t, (eng.mode, eng._tick_samples, eng.estimate, eng.tau.tolist(),
+                              eng.errors), tick_record)
         if tk.after:
             apply(tk.after)
         if progress is not None:
@@ -473,12 +449,6 @@ def _run(eng: Any, link: ReplayLink, col: _Collect, inputs: Inputs, apply: Calla
     if progress is not None:
         progress(col.n_ticks, missing)
     return done
-
-
-def _quiet_out(eng: Any) -> list:
-    """What the engine's last quiet tick handed out: the estimate's x, psi, z, ydot, the
-    along-wall speed in force, the thrust sent (4)."""
-    return eng.quiet_rec.tolist()
 
 
 def quiet_enabled(quiet: bool | None = None) -> bool:
