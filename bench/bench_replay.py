@@ -2,7 +2,7 @@
 
     .venv/bin/python bench/bench_replay.py [--repeats N] [--duration S] [--recording X.mcap]
                                            [--phases] [--compare-rev REV] [--jobs 1|2] [--whole N]
-                                           [--profile]
+                                           [--profile] [--compare-tree DIR]
 
 Records paper-calm (seed 1, ``--duration`` simulated seconds, default 60) to a temporary
 MCAP file (or takes ``--recording``), then, in one process:
@@ -18,7 +18,9 @@ process' CPU time, the engine's CPU cost per 50 Hz tick (detection included: rep
 on every frame), and replay CPU / reference CPU. ``--phases`` adds the split of a tick
 between its parts (CPU time of each part, measured by wrapping the engine's methods; the
 wrappers and their CPU clock add ~1 us a call), and of a whole replay outside the tick:
-reading the file, decoding it into ticks, the replay loop's own work, the comparison. ``--compare-rev REV`` runs this same bench on the tree of git
+reading the file, decoding it into ticks, the replay loop's own work, the comparison. ``--compare-tree DIR``
+runs it on the tree in DIR (a worktree whose numba cache is warm) as ``--compare-rev`` does on
+an exported one. ``--compare-rev REV`` runs this same bench on the tree of git
 revision ``REV`` (exported to a temporary directory) in a subprocess, alternating with this
 tree's, on the same recording, and prints both and their ratio: the figure of a change
 (the first run of an exported tree compiles its numba kernels; the warm-up replay pays it).
@@ -160,14 +162,30 @@ def phases(inputs, repeats: int) -> dict[str, float]:
     return {k: v / n * 1e6 for k, v in acc.items()}
 
 
-def _cum(stats, fn) -> tuple[float, int]:
-    """The cumulative time (s) and calls of the function ``fn`` in a cProfile's stats."""
-    code = getattr(fn, "__code__", None)
+def _key(stats, fn) -> tuple | None:
+    """The key of the function ``fn`` (a numba dispatcher: its Python function's) in a
+    cProfile's stats, or None."""
+    code = getattr(getattr(fn, "py_func", fn), "__code__", None)
     if code is None:
+        return None
+    for line in (code.co_firstlineno, code.co_firstlineno + 1):   # (a decorated def's line)
+        key = (code.co_filename, line, code.co_name)
+        if key in stats:
+            return key
+    return None
+
+
+def _cum(stats, fn, caller=None) -> tuple[float, int]:
+    """The cumulative time (s) and calls of the function ``fn`` in a cProfile's stats (those
+    from ``caller`` only, if given)."""
+    key = _key(stats, fn)
+    if key is None:
         return 0.0, 0
-    key = (code.co_filename, code.co_firstlineno, code.co_name)
-    row = stats.get(key)
-    return (row[3], row[1]) if row else (0.0, 0)
+    row = stats[key]
+    if caller is None:
+        return row[3], row[1]
+    by = row[4].get(_key(stats, caller))
+    return (by[3], by[1]) if by else (0.0, 0)
 
 
 def profile_split(path: Path, jobs: int) -> dict:
@@ -204,22 +222,29 @@ def profile_split(path: Path, jobs: int) -> dict:
     read = _cum(load, reader.read_recording)[0]
     frames_dec = _cum(load, codec.frame_from_json)[0]
     samples = _cum(load, codec.sample_from_json)[0]
-    tick, n_tick = _cum(run, ce.Engine.tick)
-    detect = _cum(run, ce.Engine._process_frame)[0]
-    quiet_fn = getattr(ce.Engine, "quiet_tick", None)
-    quiet, n_quiet = _cum(run, quiet_fn) if quiet_fn is not None else (0.0, 0)
+    E = ce.Engine
+    tick, n_tick = _cum(run, E.tick)
+    detect = _cum(run, E._process_frame)[0]
+    finish, n_finish = _cum(run, getattr(E, "finish_tick", None))
+    kit, n_kit = _cum(run, getattr(E, "stretch_kit", None), tr._run)
+    ends, n_ends = _cum(run, getattr(E, "end_stretch", None), tr._run)
+    runs_nb = getattr(tr, "quiet_ticks_nb", None)
+    quiet, n_runs = _cum(run, runs_nb) if runs_nb is not None else (0.0, 0)
     loop = _cum(run, tr._run)[0]
-    rows = _cum(run, tr.tick_rows)[0]
+    rows = _cum(run, getattr(tr, "quiet_runs", None))[0]
     compare = _cum(run, tr.compare)[0]
     parts = {"reading the file (MCAP reader, the messages' JSON)": read,
              "decoding the frames (base64, PNG)": frames_dec,
              "building the samples' objects": samples,
              "cutting into ticks (load_inputs' own)": whole_load - read - frames_dec - samples,
-             "the samples as rows (tick_rows)": rows,
+             "the samples as rows and the quiet runs (quiet_runs)": rows,
              f"the engine's Python ticks less their frames ({n_tick} ticks)": tick - detect,
              "the frames' detection (Engine._process_frame)": detect,
-             f"the engine's quiet ticks ({rep.get('quiet_ticks', 0)} done quiet of {n_quiet})": quiet,
-             "the replay loop's own (_run less the ticks)": loop - tick - quiet,
+             f"the quiet ticks broken, finished in Python ({n_finish}, Engine.finish_tick)": finish,
+             f"the engine's kits ({n_kit}, Engine.stretch_kit)": kit,
+             f"the runs' ends ({n_ends}, Engine.end_stretch)": ends,
+             f"the compiled runs ({n_runs} calls, {rep.get('quiet_ticks', 0)} ticks done quiet)": quiet,
+             "the replay loop's own (_run less the above)": loop - tick - finish - kit - ends - quiet,
              "comparing recorded with replayed": compare}
     calls = sum(r[1] for r in run.values())
     return {"us": {k: v / n * 1e6 for k, v in parts.items()}, "calls_a_tick": calls / n,
@@ -237,7 +262,20 @@ def _load(path: Path, jobs: int):
 
 
 def run(args) -> dict:
-    from tools.replay import replay
+    import tools.replay as tr
+    replay = tr.replay
+    # the replay's loop (``_run``: what its own x_real_time times, the wall clock) on this
+    # thread's CPU clock, either tree
+    loop_cpu: list[float] = []
+    run_loop = tr._run
+
+    def timed_loop(*a, **k):
+        c0 = time.thread_time()
+        try:
+            return run_loop(*a, **k)
+        finally:
+            loop_cpu.append(time.thread_time() - c0)
+    tr._run = timed_loop
     path = Path(args.recording)
     inputs = _load(path, args.jobs)
     # as `sonarservo replay` does (both trees): the inputs out of the collector's sight, so that
@@ -252,7 +290,8 @@ def run(args) -> dict:
         w0, c0 = time.perf_counter(), time.process_time()
         rep = replay(inputs)
         rows.append((time.perf_counter() - w0, time.process_time() - c0, ref, rep["exact"],
-                     rep.get("x_real_time") or 0.0, rep.get("frames_detected_ahead", 0)))
+                     rep.get("x_real_time") or 0.0, rep.get("frames_detected_ahead", 0),
+                     loop_cpu[-1], rep.get("quiet_ticks", 0)))
     if getattr(inputs, "ahead", None) is not None:
         inputs.ahead.close()
     span, ticks = rep["recorded_s"], rep["ticks"]
@@ -265,7 +304,11 @@ def run(args) -> dict:
            "tick_cpu_us": cpu / ticks * 1e6, "tick_cpu_us_min": min(r[1] for r in rows) / ticks * 1e6,
            "reference_cpu_s": ref, "replay_over_reference": cpu / ref,
            "own_x": statistics.median(r[4] for r in rows), "own_x_max": max(r[4] for r in rows),
-           "frames_ahead": min(r[5] for r in rows), "jobs": args.jobs}
+           "frames_ahead": min(r[5] for r in rows), "jobs": args.jobs,
+           "loop_cpu_x": span / statistics.median(r[6] for r in rows),
+           "loop_cpu_x_max": span / min(r[6] for r in rows),
+           "loop_us": statistics.median(r[6] for r in rows) / ticks * 1e6,
+           "quiet_ticks": rows[-1][7]}
     if args.phases:
         out["phases_us"] = phases(inputs, max(1, args.repeats // 2))
         out["outside_us"] = outside(path, max(1, args.repeats // 2))
@@ -279,6 +322,10 @@ def show(r: dict, label: str = "") -> None:
           f"{r.get('own_x_max', 0):.0f}x) | replay() wall {r['wall_x']:.0f}x (best {r['wall_x_max']:.0f}x) | "
           f"CPU {r['cpu_x']:.0f}x (best {r['cpu_x_max']:.0f}x) = {r['tick_cpu_us']:.1f} us CPU a tick "
           f"(min {r['tick_cpu_us_min']:.1f}) | replay / reference workload {r['replay_over_reference']:.2f}")
+    if "loop_us" in r:
+        print(f"    the loop (what x_real_time times) on the thread's CPU clock: {r['loop_cpu_x']:.0f}x "
+              f"(best {r['loop_cpu_x_max']:.0f}x) = {r['loop_us']:.1f} us a tick; "
+              f"{r.get('quiet_ticks', 0)} ticks done quiet")
     for k, v in (r.get("phases_us") or {}).items():
         print(f"    {v:7.1f} us/tick  {k}")
     if r.get("outside_us"):
@@ -294,6 +341,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--recording", help="replay this MCAP recording instead of recording one")
     ap.add_argument("--phases", action="store_true", help="also split a tick between its parts")
     ap.add_argument("--compare-rev", help="also run this bench on git revision REV, alternating")
+    ap.add_argument("--compare-tree", metavar="DIR",
+                    help="as --compare-rev, on the tree in DIR (a warm worktree) as it is")
     ap.add_argument("--jobs", type=int, default=None, choices=(1, 2),
                     help="load_inputs' jobs (2: detection ahead in a second process, "
                          "tools/replay_ahead.py); default as sonarservo replay's")
@@ -334,14 +383,18 @@ def main(argv: list[str] | None = None) -> int:
             print(f"    {v:7.1f} us/tick  {k}")
         return 0
     print(f"{os.cpu_count()} CPUs, load average {load[0]:.1f} {load[1]:.1f} {load[2]:.1f}")
-    if not args.compare_rev:
+    if not args.compare_rev and not args.compare_tree:
         show(run(args))
         return 0
-    other = Path(tmp.name) / "rev"
-    other.mkdir()
-    arch = subprocess.run(["git", "-C", str(ROOT), "archive", args.compare_rev], capture_output=True,
-                          check=True).stdout
-    subprocess.run(["tar", "-x", "-C", str(other)], input=arch, check=True)
+    if args.compare_tree:   # a worktree whose kernels are already in their cache
+        other = Path(args.compare_tree).resolve()
+        args.compare_rev = f"the other tree ({other.name})"
+    else:
+        other = Path(tmp.name) / "rev"
+        other.mkdir()
+        arch = subprocess.run(["git", "-C", str(ROOT), "archive", args.compare_rev],
+                              capture_output=True, check=True).stdout
+        subprocess.run(["tar", "-x", "-C", str(other)], input=arch, check=True)
     me = [sys.executable, str(Path(__file__).resolve()), "--json", "--recording", args.recording,
           "--repeats", str(args.repeats), "--jobs", str(args.jobs)]
     mine, theirs = [], []
@@ -354,10 +407,9 @@ def main(argv: list[str] | None = None) -> int:
                 print(p.stderr[-2000:])
                 return 1
             acc.append(json.loads(p.stdout.strip().splitlines()[-1]))
-    med = {k: statistics.median(r.get(k, 0.0) for r in mine)
-           for k in ("tick_cpu_us", "cpu_x", "wall_x", "own_x")}
-    med_o = {k: statistics.median(r.get(k, 0.0) for r in theirs)
-             for k in ("tick_cpu_us", "cpu_x", "wall_x", "own_x")}
+    keys = ("tick_cpu_us", "cpu_x", "wall_x", "own_x", "loop_us", "loop_cpu_x")
+    med = {k: statistics.median(r.get(k, 0.0) for r in mine) for k in keys}
+    med_o = {k: statistics.median(r.get(k, 0.0) for r in theirs) for k in keys}
     show(mine[-1], "this tree (last run):\n  ")
     show(theirs[-1], f"{args.compare_rev} (last run):\n  ")
     print(f"medians of 3 alternated runs: this tree {med['tick_cpu_us']:.1f} us CPU a tick "
@@ -365,7 +417,13 @@ def main(argv: list[str] | None = None) -> int:
           f"{med_o['tick_cpu_us']:.1f} us ({med_o['cpu_x']:.0f}x, {med_o['wall_x']:.0f}x): "
           f"{med_o['tick_cpu_us'] / med['tick_cpu_us']:.2f}x faster; exact "
           f"{all(r['exact'] for r in mine)} / {all(r['exact'] for r in theirs)}; replay's own "
-          f"x_real_time {med['own_x']:.0f}x / {med_o['own_x']:.0f}x")
+          f"x_real_time {med['own_x']:.0f}x / {med_o['own_x']:.0f}x; the loop on the CPU clock "
+          f"{med['loop_us']:.1f} / {med_o['loop_us']:.1f} us a tick ({med['loop_cpu_x']:.0f}x / "
+          f"{med_o['loop_cpu_x']:.0f}x, {med_o['loop_us'] / med['loop_us']:.2f}x faster)")
+    print("  each run's loop, us a tick: this tree "
+          f"{[round(r.get('loop_us', 0.0), 1) for r in mine]}, the other "
+          f"{[round(r.get('loop_us', 0.0), 1) for r in theirs]}; own x_real_time this tree "
+          f"{[round(r.get('own_x', 0.0)) for r in mine]}, the other {[round(r.get('own_x', 0.0)) for r in theirs]}")
     if args.whole:
         whole(args, other)
     return 0

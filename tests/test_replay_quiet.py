@@ -1,8 +1,9 @@
-"""sonarservo replay through the engine's quiet tick (``Engine.quiet_tick(rows, m)``): the
-recorded samples as rows (tools.replay.sample_row, tick_rows), the ticks rows carry handed to
-the quiet tick, the others ticked the Python way, and the same report, to the bit, either way
-(quiet ticks on and off), for a fresh recording, a recording begun in mid-session and the
-recordings tests/data keeps."""
+"""sonarservo replay through the engine's quiet tick (core.engine.stretch): the recorded
+samples as rows (tools.replay.sample_row, tick_rows), the runs of ticks rows carry handed to
+the compiled quiet tick (tools.replay.quiet_ticks_nb) from the engine's kit, a tick it breaks
+on finished in Python, the others ticked the Python way, and the same report, to the bit,
+either way (quiet ticks on and off), for a fresh recording, a recording begun in mid-session
+and the recordings tests/data keeps."""
 from __future__ import annotations
 
 import math
@@ -11,7 +12,7 @@ import struct
 import numpy as np
 import pytest
 
-from core.engine import Engine
+from core.engine.stretch import BREAK_INTAKE, K_T
 from core.messages import AttitudeSample, DepthSample, DvlSample, GyroSample, SonarFrame
 from sim.experiments.run import run_scenario
 from sim.scenario import load_scenario
@@ -40,26 +41,13 @@ def _bits(s) -> tuple:
                               for v in (getattr(s, f) for f in type(s).__slots__))
 
 
-def _python_then(eng: Engine, rows: np.ndarray, m: int) -> None:
-    """The stand-in's Python tick: the rows' samples as the link's poll, Engine.tick."""
-    eng.link.samples = [_sample_of_row(r) for r in rows[:m].tolist()]
-    eng.tick()
-
-
-def stand_in_finished_in_python(self: Engine, rows: np.ndarray, m: int) -> bool:
-    """A stand-in for the engine's quiet tick that never goes quiet: every tick finished the
-    Python way (the contract's "always breaks" case), from the rows' samples."""
-    _python_then(self, rows, m)
-    return False
-
-
-def stand_in_quiet(self: Engine, rows: np.ndarray, m: int) -> bool:
-    """A stand-in for a quiet tick done: the tick run the Python way without the recorder
-    (the replay takes it off for a quiet tick), said as done quiet: the replay makes the
-    tick's record from the engine as the tick left it."""
-    assert self.recorder is None
-    _python_then(self, rows, m)
-    return True
+def always_breaks(kit, rows, spans, ts, i, j, tau, recs):
+    """A stand-in for the compiled run of quiet ticks that breaks on its first tick, before
+    its intake (the contract's "always breaks" case): every tick finished by Python
+    (``Engine.finish_tick``). As the compiled tick does before its intake, it notes the
+    tick's time in the kit's figures (``ke[K_T]``), where ``finish_tick`` reads it."""
+    kit[8][K_T] = ts[i]
+    return 0, BREAK_INTAKE
 
 
 @pytest.fixture(scope="module")
@@ -97,7 +85,7 @@ def _same(a: dict, b: dict) -> None:
 def test_every_sample_a_row_carries_comes_back_from_its_row_to_the_bit(fresh, mid_session):
     for inp in (fresh, mid_session):
         if inp.rows is None:   # (made by the first replay through the quiet tick)
-            inp.rows = tick_rows(inp.ticks)
+            inp.rows, inp.row_spans = tick_rows(inp.ticks)
         n_rows = 0
         for tk in inp.ticks:
             if tk.rows is None:
@@ -125,36 +113,53 @@ def test_a_sample_a_row_cannot_say_exactly_makes_its_tick_a_python_tick():
                 SonarFrame(1.0, np.zeros((4, 3), np.uint8), np.zeros(3), 0.5, 0.1)):
         from tools.replay import _Tick
         ticks = [_Tick(1.0, True, ok[:2]), _Tick(1.02, True, [ok[2], bad]), _Tick(1.04, True, ok[3:])]
-        block = tick_rows(ticks)
+        block, spans = tick_rows(ticks)
         assert sample_row(bad) is None and ticks[1].rows is None
-        assert block.shape == (4, ROW_COLUMNS)
+        assert block.shape == (4, ROW_COLUMNS) and spans.tolist() == [[0, 2], [-1, -1], [2, 4]]
         assert ticks[0].rows.tolist() == [list(sample_row(s)) for s in ok[:2]]
         assert ticks[2].rows.tolist() == [list(sample_row(s)) for s in ok[3:]]
 
 
-@pytest.mark.parametrize("stand_in", [stand_in_finished_in_python, stand_in_quiet])
 def test_a_replay_through_the_quiet_tick_gives_the_report_of_one_ticked_the_python_way(
-        fresh, mid_session, monkeypatch, stand_in):
-    """Quiet ticks on and off, for a fresh recording and one begun in mid-session: exact
-    both ways, the same series, fixes and figures."""
-    monkeypatch.setattr(Engine, "quiet_tick", stand_in, raising=False)
+        fresh, mid_session):
+    """Quiet ticks on and off, for a fresh recording (paper-waves) and one begun in
+    mid-session (a step test, a lost wall): exact both ways, the same series, fixes, figures."""
     for inp in (fresh, mid_session):
         off = replay(inp, quiet=False)
         on = replay(inp, quiet=True)
         assert off["exact"] and on["exact"]
         assert not off["quiet"] and off["quiet_ticks"] == 0 and on["quiet"]
         rowed = sum(tk.rows is not None for tk in inp.ticks)
-        assert on["quiet_ticks"] == (rowed if stand_in is stand_in_quiet else 0)
-        assert rowed > 0.9 * len(inp.ticks)
+        assert rowed > 0.9 * len(inp.ticks) and 0.5 * rowed < on["quiet_ticks"] < rowed
         _same(on, off)
 
 
-def test_a_changed_setting_replays_the_same_through_the_quiet_tick(fresh, monkeypatch):
-    monkeypatch.setattr(Engine, "quiet_tick", stand_in_quiet, raising=False)
+def test_every_tick_finished_in_python_from_a_broken_quiet_tick_gives_the_same_report(
+        fresh, mid_session, monkeypatch):
+    monkeypatch.setattr("tools.replay.quiet_ticks_nb", always_breaks)
+    for inp in (fresh, mid_session):
+        on = replay(inp, quiet=True)
+        assert on["quiet"] and on["quiet_ticks"] == 0 and on["exact"]
+        _same(on, replay(inp, quiet=False))
+
+
+def test_a_changed_setting_replays_the_same_through_the_quiet_tick(fresh):
     off = replay(fresh, {"kx": 1.3, "threshold": 150.0}, quiet=False)
     on = replay(fresh, {"kx": 1.3, "threshold": 150.0}, quiet=True)
     assert not off["exact"] and off["differences"]["tau_X"]["max"] > 0.0
+    assert on["quiet_ticks"] > 0
     _same(on, off)
+
+
+def test_progress_is_said_through_the_quiet_runs_up_to_every_tick(fresh, monkeypatch):
+    monkeypatch.setattr("tools.replay.PROGRESS_EVERY", 50)
+    said: list[tuple[int, int]] = []
+    rep = replay(fresh, progress=lambda n, missing: said.append((n, missing)), quiet=True)
+    counts = [n for n, _ in said]
+    assert rep["quiet_ticks"] > 0 and counts[-1] == rep["ticks"] == len(fresh.ticks)
+    assert counts == sorted(counts) and len(counts) >= rep["ticks"] // 50
+    assert all(b - a <= 50 + 25 for a, b in zip([0] + counts, counts))   # (a run may overshoot)
+    assert all(m == 0 for _, m in said)   # a lockstep recording lacks no frame
 
 
 def test_the_environment_switch_turns_the_quiet_tick_off(monkeypatch):
@@ -165,7 +170,6 @@ def test_the_environment_switch_turns_the_quiet_tick_off(monkeypatch):
 
 
 @pytest.mark.parametrize("name", ["recording_core_time_log_times.mcap", "recording_flip_base.mcap"])
-def test_the_kept_recordings_replay_the_same_through_the_quiet_tick(data_dir, monkeypatch, name):
-    monkeypatch.setattr(Engine, "quiet_tick", stand_in_quiet, raising=False)
+def test_the_kept_recordings_replay_the_same_through_the_quiet_tick(data_dir, name):
     inp = load_inputs(data_dir / name)
     _same(replay(inp, quiet=True), replay(inp, quiet=False))

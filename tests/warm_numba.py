@@ -67,6 +67,21 @@ def warm_stretch() -> None:
             eng.quiet_tick(*got)
 
 
+def warm_replay() -> None:
+    """The replay's run of quiet ticks (tools.replay.quiet_ticks_nb) with a kit's types: an
+    empty run on a calm SERVOING engine's kit (nothing ticked)."""
+    from tools.replay import quiet_ticks_nb
+    sim, link, cfg = build(load_scenario("paper-calm"), 1, fidelity="fix")
+    eng = Engine(link, cfg)
+    eng.command({"op": "arm"})
+    run_lockstep(eng, link, 1.0)
+    kit = eng.stretch_kit()
+    if kit is not None:
+        quiet_ticks_nb(kit, np.zeros((0, 8)), np.zeros((1, 2), dtype=np.int64), np.zeros(1), 0, 0,
+                       np.empty(4), np.zeros((1, 9)))
+        eng.end_stretch()
+
+
 def main() -> None:
     t0 = time.perf_counter()
     sim, link, cfg = build(load_scenario("paper-waves"), 1)
@@ -84,6 +99,7 @@ def main() -> None:
     sim.tau_command                # the command's clip called on its own (Simulator._settle)
     warm_laws()
     warm_stretch()
+    warm_replay()
     print(f"warm_numba: kernels compiled or loaded from the cache in {time.perf_counter() - t0:.1f} s")
 
 

@@ -56,8 +56,10 @@ from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
+from numba import njit
 
 from core.clock import warm_engine
+from core.engine.stretch import quiet_tick_nb
 from core.jsonable import jsonable
 from core.messages import AttitudeSample, DepthSample, DvlSample, GyroSample
 from core.recording import codec
@@ -111,10 +113,11 @@ class Inputs:
     #: the second process that runs the first half of each frame's detection ahead
     #: (tools.replay_ahead; load_inputs with jobs=2), or None
     ahead: Any = None
-    #: every row-able tick's samples as rows, one block (:func:`tick_rows`; each such tick's
-    #: ``rows`` a view of its part), shape (n, ROW_COLUMNS); made by the first replay that
-    #: uses the engine's quiet tick (None until then)
+    #: every row-able tick's samples as rows, one block, and each tick's part of it
+    #: (:func:`tick_rows`; each such tick's ``rows`` a view of its part); made by the first
+    #: replay that uses the engine's quiet tick (None until then)
     rows: np.ndarray | None = None
+    row_spans: np.ndarray | None = None
 
 
 #: what a replay reads of a recording: its inputs, configuration, start state, commands and
@@ -282,13 +285,15 @@ def sample_row(s: Any) -> tuple | None:
     return None
 
 
-def tick_rows(ticks: list[_Tick]) -> np.ndarray:
+def tick_rows(ticks: list[_Tick]) -> tuple[np.ndarray, np.ndarray]:
     """The rows of every tick whose samples all have one (:func:`sample_row`), in one block
-    (float64, shape (n, :data:`ROW_COLUMNS`)); each such tick's ``rows`` set to its part of
-    it (a view, in the samples' order), the others' left None."""
+    (float64, shape (n, :data:`ROW_COLUMNS`)), and each tick's part of it (int64, shape
+    (len(ticks), 2): its first row and the one past its last; -1, -1 for a tick rows do not
+    carry); each such tick's ``rows`` set to its part (a view, in the samples' order), the
+    others' left None."""
     flat: list[tuple] = []
-    spans = []
-    for tk in ticks:
+    spans = np.full((len(ticks), 2), -1, dtype=np.int64)
+    for i, tk in enumerate(ticks):
         at = len(flat)
         for s in tk.samples:
             r = sample_row(s)
@@ -297,11 +302,12 @@ def tick_rows(ticks: list[_Tick]) -> np.ndarray:
                 break
             flat.append(r)
         else:
-            spans.append((tk, at, len(flat)))
+            spans[i] = at, len(flat)
     block = np.array(flat, dtype=np.float64).reshape(len(flat), ROW_COLUMNS)
-    for tk, a, b in spans:
-        tk.rows = block[a:b]
-    return block
+    for tk, (a, b) in zip(ticks, spans.tolist()):
+        if a >= 0:
+            tk.rows = block[a:b]
+    return block, spans
 
 
 class ReplayLink:
@@ -341,6 +347,21 @@ class ReplayLink:
         pass
 
 
+#: the estimate's fields a replay compares, and keeps of its tick records' ``estimate``
+ESTIMATE_COMPARED = ("x", "psi", "z", "ydot")
+
+
+def quiet_record(t: float, rec: list, mode: str) -> dict:
+    """The compared fields of a quiet tick's record at ``t`` (s) in ``mode`` from what it
+    handed out (``rec``: :meth:`_Collect.write_quiet`): the estimate's NaN and infinities
+    None, as the record's rule has them (:func:`core.recording.base.estimate_record`)."""
+    isfinite = math.isfinite
+    x, psi, z, ydot = rec[0], rec[1], rec[2], rec[3]
+    return {"t": t, "mode": mode, "tau": rec[5:9],
+            "estimate": {"x": x if isfinite(x) else None, "psi": psi if isfinite(psi) else None,
+                         "z": z if isfinite(z) else None, "ydot": ydot if isfinite(ydot) else None}}
+
+
 class _Collect(EngineRecorder):
     """What the replayed engine records, the compared fields only.
 
@@ -350,7 +371,9 @@ class _Collect(EngineRecorder):
     outside the engine's loop."""
 
     def __init__(self) -> None:
-        self._ticks: list[tuple] = []     # (t, parts, to_record) of each tick
+        #: (t, parts, to_record) of each Python tick, (ts, recs, mode) of each run of quiet ones
+        self._ticks: list[tuple] = []
+        self._n = 0                       # the ticks recorded
         self._fixes: list[tuple] = []     # (fix, to_record) of each fix
         self._built: tuple[list[dict], list[dict]] | None = None
         self.modes: list[dict] = []
@@ -362,6 +385,14 @@ class _Collect(EngineRecorder):
 
     def write_tick(self, t: float, parts: tuple, to_record: Callable[..., dict]) -> None:
         self._ticks.append((t, parts, to_record))
+        self._n += 1
+
+    def write_quiet(self, ts: np.ndarray, recs: np.ndarray, mode: str) -> None:
+        """A run of ticks the engine did quiet (:func:`quiet_ticks_nb`; it records nothing
+        then): their times ``ts`` (k,), what each handed out ``recs`` (k, 9: the estimate's x,
+        psi, z, ydot, the along-wall speed in force, the thrust sent (4)), their mode."""
+        self._ticks.append((ts, recs, mode))
+        self._n += len(ts)
 
     def write_fix(self, fix: Any, to_record: Callable[[Any], dict]) -> None:
         self._fixes.append((fix, to_record))
@@ -369,15 +400,21 @@ class _Collect(EngineRecorder):
     @property
     def n_ticks(self) -> int:
         """The ticks recorded so far."""
-        return len(self._ticks)
+        return self._n
 
     def _build(self) -> tuple[list[dict], list[dict]]:
-        if self._built is None or len(self._built[0]) != len(self._ticks) \
+        if self._built is None or len(self._built[0]) != self._n \
                 or len(self._built[1]) != len(self._fixes):
             ticks = []
             for t, parts, to_record in self._ticks:
+                if type(t) is np.ndarray:   # a run of quiet ticks: (ts, recs, mode)
+                    ticks.extend(quiet_record(tq, rec, to_record)
+                                 for tq, rec in zip(t.tolist(), parts.tolist()))
+                    continue
                 rec = to_record(*parts)   # Python floats (NaN None): what the JSON reads back as
-                ticks.append({"t": t, "mode": rec["mode"], "estimate": rec["estimate"], "tau": rec["tau"]})
+                est = rec["estimate"]
+                ticks.append({"t": t, "mode": rec["mode"], "tau": rec["tau"], "estimate": None
+                              if est is None else {k: est[k] for k in ESTIMATE_COMPARED}})
             fixes = []
             for fix, to_record in self._fixes:
                 t, rec = fix.t, to_record(fix)
@@ -388,7 +425,8 @@ class _Collect(EngineRecorder):
 
     @property
     def ticks(self) -> list[dict]:
-        """The tick records' compared fields: t, mode, estimate, tau."""
+        """The tick records' compared fields: t, mode, estimate (its compared fields,
+        :data:`ESTIMATE_COMPARED`), tau."""
         return self._build()[0]
 
     @property
@@ -399,17 +437,17 @@ class _Collect(EngineRecorder):
 
 def _run(eng: Any, link: ReplayLink, col: _Collect, inputs: Inputs, apply: Callable,
          progress: Callable[[int, int], None] | None, restored: bool,
-         quiet: Callable[[np.ndarray, int], bool] | None = None) -> int:
+         quiet: QuietRuns | None = None) -> tuple[int, float]:
     """The engine's loop over the recorded ticks (what ``x_real_time`` times): the commands
     and health before the first tick, the arming of a recording begun armed, then each tick's
     commands and health before it, its link time, armed state and samples, the tick, and
-    what came after it. ``quiet``: the engine's quiet tick (``Engine.quiet_tick(rows, m) ->
-    bool``: True when it was done compiled, False when Python did or finished it; either way
-    the engine's objects as ``Engine.tick`` leaves them), given a tick's samples as rows
-    where they all have one (``_Tick.rows``; the others tick the Python way, ``Engine.tick``).
-    A quiet tick is one without a recorder: the engine's is taken off for it, and its tick
-    record made here from the engine as the tick left it (the values ``Engine.tick`` hands
-    its recorder). Returns the ticks done quiet."""
+    what came after it. ``quiet``: the runs of ticks the engine's quiet tick may take
+    (:class:`QuietRuns`), each run from the engine's kit (``Engine.stretch_kit``) in one
+    compiled call (:func:`quiet_ticks_nb`) as far as it goes quiet; a tick it breaks on
+    finished in Python (``Engine.finish_tick``, which records it), the run's end made into
+    the engine's objects (``Engine.end_stretch``) before anything else reads them. Returns
+    the ticks done quiet and the wall time (s) the compiled run's first call took to load
+    it (an empty run: start-up, as the engine's kernels loaded before the loop, not timed)."""
     apply(inputs.first)
     # a recording begun while the core was armed (the console's record key mid-run) holds no
     # arm command: its operator armed it before the first record. Only the operator's arm
@@ -419,36 +457,117 @@ def _run(eng: Any, link: ReplayLink, col: _Collect, inputs: Inputs, apply: Calla
             and inputs.ticks_rec[0].get("mode") not in (None, "DISARMED") and not eng.armed):
         eng.command({"op": "arm"})
     tick = eng.tick
-    write_tick, tick_record = col.write_tick, eng.tick_record
-    missing = done = 0
-    for tk in inputs.ticks:
+    ticks = inputs.ticks
+    n = len(ticks)
+    if quiet is not None:
+        ends, spans, ts, recs = quiet.ends, quiet.spans, quiet.ts, quiet.recs
+        rows, tau, kit_of = inputs.rows, np.empty(4), eng.stretch_kit
+    done = i = 0
+    warm_s = -1.0
+    if progress is not None:   # the frames the recording lacks, up to each tick
+        missing = np.cumsum([tk.frames_dropped + tk.frames_skipped + tk.frames_damaged
+                             for tk in ticks]).tolist()
+    at = PROGRESS_EVERY if progress is not None else n + 1
+    while i < n:
+        tk = ticks[i]
         if tk.before:
             apply(tk.before)
-        rows = tk.rows
         link.t, link.armed = tk.t, tk.armed
-        if quiet is None or rows is None:
-            # (the recording's own list: the engine reads a poll's samples, never changes them)
-            link.samples = tk.samples
-            tick()
-        else:
-            eng.recorder = None   # (a quiet tick is one without a recorder)
-            try:
-                if quiet(rows, rows.shape[0]):
-                    done += 1
+        if quiet is not None and ends[i] > i:   # a run rows carry: as far as it goes quiet
+            eng.recorder = None   # (a stretch is made only without a recorder: its ticks
+            try:                  # are recorded here, from what each hands out)
+                kit = kit_of()
             finally:
                 eng.recorder = col
-            # the parts Engine.tick hands its recorder (tau as sent: zero when not)
-            write_tick(tk.t, (eng.mode, eng._tick_samples, eng.estimate, eng.tau.tolist(),
-                              eng.errors), tick_record)
+            if kit is not None:
+                if warm_s < 0.0:   # (its first call loads the compiled run: not the replay's)
+                    w0 = time.perf_counter()
+                    quiet_ticks_nb(kit, rows, spans, ts, i, i, tau, recs)
+                    warm_s = time.perf_counter() - w0
+                k, code = quiet_ticks_nb(kit, rows, spans, ts, i, ends[i], tau, recs)
+                if k:
+                    col.write_quiet(ts[i:i + k], recs[i:i + k], eng.mode)
+                    done += k
+                    i += k
+                    link.t = ticks[i - 1].t
+                if code:   # the tick it broke on, finished in Python (and recorded)
+                    tk = ticks[i]
+                    link.t = tk.t
+                    eng.finish_tick(code, rows[spans[i, 0]:spans[i, 1]], spans[i, 1] - spans[i, 0])
+                    i += 1
+                else:      # the run's end: the engine's objects as its last tick left them
+                    tk = ticks[i - 1]   # (a Python tick next, with nothing before it, ends it)
+                    if tk.after or i == n or ticks[i].rows is not None or ticks[i].before:
+                        eng.end_stretch()
+                if tk.after:
+                    apply(tk.after)
+                if i >= at:
+                    progress(i, missing[i - 1])
+                    at = (i // PROGRESS_EVERY + 1) * PROGRESS_EVERY
+                continue
+        # (the recording's own list: the engine reads a poll's samples, never changes them)
+        link.samples = tk.samples
+        tick()
         if tk.after:
             apply(tk.after)
-        if progress is not None:
-            missing += tk.frames_dropped + tk.frames_skipped + tk.frames_damaged
-            if col.n_ticks % PROGRESS_EVERY == 0:
-                progress(col.n_ticks, missing)
+        i += 1
+        if i >= at:
+            progress(i, missing[i - 1])
+            at = (i // PROGRESS_EVERY + 1) * PROGRESS_EVERY
     if progress is not None:
-        progress(col.n_ticks, missing)
-    return done
+        progress(n, missing[-1] if n else 0)
+    return done, max(warm_s, 0.0)
+
+
+@dataclass
+class QuietRuns:
+    """Where a replay's ticks may go quiet (:func:`quiet_runs`): ``ends[i]`` the end
+    (exclusive) of the run of ticks from tick i that rows carry (i: none), with no commands
+    or health between them and one armed state; ``spans`` (n, 2) each tick's part of the
+    inputs' rows; ``ts`` (n,) the ticks' times, s; ``recs`` (n, 9) what each quiet tick
+    hands out (written by :func:`quiet_ticks_nb`)."""
+
+    ends: np.ndarray
+    spans: np.ndarray
+    ts: np.ndarray
+    recs: np.ndarray
+
+
+def quiet_runs(inputs: Inputs) -> QuietRuns:
+    """The runs of :class:`QuietRuns` of ``inputs`` (its rows made if not yet:
+    :func:`tick_rows`). A run stops after a tick with commands or health after it, before one
+    with any before it, one rows do not carry, or a change of the link's armed state."""
+    if inputs.rows is None:
+        inputs.rows, inputs.row_spans = tick_rows(inputs.ticks)
+    ticks, n = inputs.ticks, len(inputs.ticks)
+    ends = np.zeros(n, dtype=np.int64)
+    for i in range(n - 1, -1, -1):
+        tk = ticks[i]
+        if tk.rows is None:
+            ends[i] = i
+        elif tk.after or i + 1 == n:
+            ends[i] = i + 1
+        else:
+            nx = ticks[i + 1]
+            ends[i] = ends[i + 1] if (nx.rows is not None and not nx.before
+                                      and nx.armed == tk.armed) else i + 1
+    ts = np.array([tk.t for tk in ticks], dtype=np.float64)
+    return QuietRuns(ends, inputs.row_spans, ts, np.zeros((n, 9)))
+
+
+@njit(cache=True)
+def quiet_ticks_nb(kit, rows: np.ndarray, spans: np.ndarray, ts: np.ndarray, i: int, j: int,
+                   tau: np.ndarray, recs: np.ndarray) -> tuple:
+    """The engine's quiet ticks i .. j-1 (:func:`core.engine.stretch.quiet_tick_nb`, each from
+    its rows ``rows[spans[k, 0]:spans[k, 1]]`` at ``ts[k]`` s, what it hands out into
+    ``recs[k]``) in order, until one breaks. Returns (the ticks done quiet, the code of the
+    one it broke on or 0)."""
+    for k in range(i, j):
+        a, b = spans[k, 0], spans[k, 1]
+        code = quiet_tick_nb(kit, rows[a:b], b - a, ts[k], tau, recs[k])
+        if code != 0:
+            return k - i, code
+    return j - i, 0
 
 
 def quiet_enabled(quiet: bool | None = None) -> bool:
@@ -573,14 +692,14 @@ def replay(inputs: Inputs, overrides: dict | None = None,
     if ahead is not None:   # the first half of each frame's detection in the second process
         ahead.start(eng.detector, eng.config.mount)
         eng.detector.ahead = ahead
-    qtick = getattr(eng, "quiet_tick", None) if quiet_enabled(quiet) else None
-    if qtick is not None and inputs.rows is None:   # (made once, outside the timed loop)
+    runs = None
+    if quiet_enabled(quiet) and hasattr(eng, "stretch_kit"):   # (outside the timed loop)
         with gc_paused():
-            inputs.rows = tick_rows(inputs.ticks)
+            runs = quiet_runs(inputs)
     try:
         w0 = time.perf_counter()
-        n_quiet = _run(eng, link, col, inputs, apply, progress, restored, qtick)
-        wall = time.perf_counter() - w0
+        n_quiet, warm_s = _run(eng, link, col, inputs, apply, progress, restored, runs)
+        wall = time.perf_counter() - w0 - warm_s
     finally:
         if ahead is not None:
             ahead.finish()
@@ -609,7 +728,7 @@ def replay(inputs: Inputs, overrides: dict | None = None,
                 "samples_damaged": samples_damaged, "damage": list(inputs.damage),
                 "cut": inputs.cut, "jobs": 2 if ahead is not None else 1,
                 "frames_detected_ahead": ahead.taken if ahead is not None else 0,
-                "quiet": qtick is not None, "quiet_ticks": n_quiet})
+                "quiet": runs is not None, "quiet_ticks": n_quiet})
     rep["ticks_unpaired"] = unpaired   # ticks recorded or replayed with no counterpart (damage)
     rep["series"] = {"recorded": recorded, "replayed": replayed,
                      "fixes_recorded": inputs.fixes_rec, "fixes_replayed": col.fixes}
