@@ -19,7 +19,8 @@ from sim.scenario import load_scenario
 from tools.replay import ROW_COLUMNS, load_inputs, quiet_enabled, replay, sample_row, tick_rows
 
 #: the report's fields that differ between two replays of one recording whatever they do
-TIMING = ("replay_wall_s", "x_real_time", "jobs", "frames_detected_ahead", "quiet", "quiet_ticks")
+TIMING = ("replay_wall_s", "x_real_time", "jobs", "frames_detected_ahead", "quiet", "quiet_ticks",
+          "quiet_after_health_check")
 
 
 def _sample_of_row(r: list):
@@ -131,6 +132,8 @@ def test_a_replay_through_the_quiet_tick_gives_the_report_of_one_ticked_the_pyth
         assert not off["quiet"] and off["quiet_ticks"] == 0 and on["quiet"]
         rowed = sum(tk.rows is not None for tk in inp.ticks)
         assert rowed > 0.9 * len(inp.ticks) and 0.5 * rowed < on["quiet_ticks"] < rowed
+        # (the 4 Hz health check in Python, the tick then done compiled)
+        assert on["quiet_after_health_check"] > 0.5 * len(inp.ticks) / 12.5
         _same(on, off)
 
 
@@ -139,7 +142,8 @@ def test_every_tick_finished_in_python_from_a_broken_quiet_tick_gives_the_same_r
     monkeypatch.setattr("tools.replay.quiet_ticks_nb", always_breaks)
     for inp in (fresh, mid_session):
         on = replay(inp, quiet=True)
-        assert on["quiet"] and on["quiet_ticks"] == 0 and on["exact"]
+        assert on["quiet"] and on["quiet_ticks"] == on["quiet_after_health_check"] == 0
+        assert on["exact"]
         _same(on, replay(inp, quiet=False))
 
 
@@ -162,11 +166,15 @@ def test_progress_is_said_through_the_quiet_runs_up_to_every_tick(fresh, monkeyp
     assert all(m == 0 for _, m in said)   # a lockstep recording lacks no frame
 
 
-def test_the_environment_switch_turns_the_quiet_tick_off(monkeypatch):
+def test_the_environment_switch_turns_the_quiet_tick_off(fresh, monkeypatch):
     monkeypatch.delenv("SONARSERVO_STRETCH", raising=False)
     assert quiet_enabled() and not quiet_enabled(False)
     monkeypatch.setenv("SONARSERVO_STRETCH", "0")
     assert not quiet_enabled() and quiet_enabled(True)
+    off = replay(fresh)
+    assert not off["quiet"] and off["quiet_ticks"] == off["quiet_after_health_check"] == 0
+    on = replay(fresh, quiet=True)   # (the keyword over the environment, the engine's too)
+    assert on["quiet"] and on["quiet_ticks"] > 0
 
 
 @pytest.mark.parametrize("name", ["recording_core_time_log_times.mcap", "recording_flip_base.mcap"])

@@ -437,17 +437,20 @@ class _Collect(EngineRecorder):
 
 def _run(eng: Any, link: ReplayLink, col: _Collect, inputs: Inputs, apply: Callable,
          progress: Callable[[int, int], None] | None, restored: bool,
-         quiet: QuietRuns | None = None) -> tuple[int, float]:
+         quiet: QuietRuns | None = None) -> tuple[int, int, float]:
     """The engine's loop over the recorded ticks (what ``x_real_time`` times): the commands
     and health before the first tick, the arming of a recording begun armed, then each tick's
     commands and health before it, its link time, armed state and samples, the tick, and
     what came after it. ``quiet``: the runs of ticks the engine's quiet tick may take
     (:class:`QuietRuns`), each run from the engine's kit (``Engine.stretch_kit``) in one
     compiled call (:func:`quiet_ticks_nb`) as far as it goes quiet; a tick it breaks on
-    finished in Python (``Engine.finish_tick``, which records it), the run's end made into
+    finished by ``Engine.finish_tick`` (which records it when Python finishes it; when the tick
+    goes on compiled after its health check, it is recorded here from the engine as it left
+    it), the run's end made into
     the engine's objects (``Engine.end_stretch``) before anything else reads them. Returns
-    the ticks done quiet and the wall time (s) the compiled run's first call took to load
-    it (an empty run: start-up, as the engine's kernels loaded before the loop, not timed)."""
+    the ticks done quiet, those done compiled after a health check in Python, and the wall
+    time (s) the compiled run's first call took to load it (an empty run: start-up, as the
+    engine's kernels loaded before the loop, not timed)."""
     apply(inputs.first)
     # a recording begun while the core was armed (the console's record key mid-run) holds no
     # arm command: its operator armed it before the first record. Only the operator's arm
@@ -457,12 +460,13 @@ def _run(eng: Any, link: ReplayLink, col: _Collect, inputs: Inputs, apply: Calla
             and inputs.ticks_rec[0].get("mode") not in (None, "DISARMED") and not eng.armed):
         eng.command({"op": "arm"})
     tick = eng.tick
+    write_tick, tick_record = col.write_tick, eng.tick_record
     ticks = inputs.ticks
     n = len(ticks)
     if quiet is not None:
         ends, spans, ts, recs = quiet.ends, quiet.spans, quiet.ts, quiet.recs
         rows, tau, kit_of = inputs.rows, np.empty(4), eng.stretch_kit
-    done = i = 0
+    done = resumed = i = 0
     warm_s = -1.0
     if progress is not None:   # the frames the recording lacks, up to each tick
         missing = np.cumsum([tk.frames_dropped + tk.frames_skipped + tk.frames_damaged
@@ -490,10 +494,15 @@ def _run(eng: Any, link: ReplayLink, col: _Collect, inputs: Inputs, apply: Calla
                     done += k
                     i += k
                     link.t = ticks[i - 1].t
-                if code:   # the tick it broke on, finished in Python (and recorded)
+                if code:   # the tick it broke on, finished by Python (which records it)
                     tk = ticks[i]
                     link.t = tk.t
+                    n_rec = col.n_ticks
                     eng.finish_tick(code, rows[spans[i, 0]:spans[i, 1]], spans[i, 1] - spans[i, 0])
+                    if col.n_ticks == n_rec:   # or it went on compiled after its health check
+                        resumed += 1
+                        write_tick(tk.t, (eng.mode, eng._tick_samples, eng.estimate,
+                                          eng.tau.tolist(), eng.errors), tick_record)
                     i += 1
                 else:      # the run's end: the engine's objects as its last tick left them
                     tk = ticks[i - 1]   # (a Python tick next, with nothing before it, ends it)
@@ -516,7 +525,7 @@ def _run(eng: Any, link: ReplayLink, col: _Collect, inputs: Inputs, apply: Calla
             at = (i // PROGRESS_EVERY + 1) * PROGRESS_EVERY
     if progress is not None:
         progress(n, missing[-1] if n else 0)
-    return done, max(warm_s, 0.0)
+    return done, resumed, max(warm_s, 0.0)
 
 
 @dataclass
@@ -635,9 +644,10 @@ def replay(inputs: Inputs, overrides: dict | None = None,
     frame in this process; None or 2: the first half of each frame's detection runs ahead
     in the second process ``inputs.ahead`` when :func:`load_inputs` forked one
     (:mod:`tools.replay_ahead`; the same report either way). ``quiet`` (default: unless
-    ``SONARSERVO_STRETCH=0``, :func:`quiet_enabled`): the ticks whose samples rows carry go
-    through the engine's quiet tick (``Engine.quiet_tick``) where the engine has one (the
-    same report either way; ``quiet_ticks`` counts those it did quiet)."""
+    ``SONARSERVO_STRETCH=0``, :func:`quiet_enabled`): the runs of ticks whose samples rows
+    carry go through the engine's compiled quiet tick (:func:`_run`; the same report either
+    way; ``quiet_ticks`` counts the ticks done compiled all through,
+    ``quiet_after_health_check`` those done compiled after their health check in Python)."""
     from core.engine import Engine
     overrides = dict(overrides or {})
     scan_over = {k: overrides.pop(k) for k in [k for k in overrides if k.startswith(SCAN_PREFIX)]}
@@ -693,12 +703,14 @@ def replay(inputs: Inputs, overrides: dict | None = None,
         ahead.start(eng.detector, eng.config.mount)
         eng.detector.ahead = ahead
     runs = None
-    if quiet_enabled(quiet) and hasattr(eng, "stretch_kit"):   # (outside the timed loop)
-        with gc_paused():
-            runs = quiet_runs(inputs)
+    if hasattr(eng, "stretch_kit"):
+        eng.stretch_on = quiet_enabled(quiet)   # (the engine's own switch, as the replay's)
+        if eng.stretch_on:
+            with gc_paused():   # (outside the timed loop)
+                runs = quiet_runs(inputs)
     try:
         w0 = time.perf_counter()
-        n_quiet, warm_s = _run(eng, link, col, inputs, apply, progress, restored, runs)
+        n_quiet, n_resumed, warm_s = _run(eng, link, col, inputs, apply, progress, restored, runs)
         wall = time.perf_counter() - w0 - warm_s
     finally:
         if ahead is not None:
@@ -728,7 +740,8 @@ def replay(inputs: Inputs, overrides: dict | None = None,
                 "samples_damaged": samples_damaged, "damage": list(inputs.damage),
                 "cut": inputs.cut, "jobs": 2 if ahead is not None else 1,
                 "frames_detected_ahead": ahead.taken if ahead is not None else 0,
-                "quiet": runs is not None, "quiet_ticks": n_quiet})
+                "quiet": runs is not None, "quiet_ticks": n_quiet,
+                "quiet_after_health_check": n_resumed})
     rep["ticks_unpaired"] = unpaired   # ticks recorded or replayed with no counterpart (damage)
     rep["series"] = {"recorded": recorded, "replayed": replayed,
                      "fixes_recorded": inputs.fixes_rec, "fixes_replayed": col.fixes}
