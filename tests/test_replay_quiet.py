@@ -181,3 +181,22 @@ def test_the_environment_switch_turns_the_quiet_tick_off(fresh, monkeypatch):
 def test_the_kept_recordings_replay_the_same_through_the_quiet_tick(data_dir, name):
     inp = load_inputs(data_dir / name)
     _same(replay(inp, quiet=True), replay(inp, quiet=False))
+
+
+def test_the_compiled_run_is_checked_against_todays_sources_once_and_compiled_again_if_stale(
+        fresh, monkeypatch):
+    import tools.replay as tr
+    monkeypatch.setattr(tr, "_RUNS_CHECKED", [])
+    assert replay(fresh, quiet=True)["exact"] and tr._RUNS_CHECKED == [True]   # today's stamp
+    # a cached copy stamping another's sources: compiled again, then today's
+    stamps, compiled = iter([False, True]), []
+    monkeypatch.setattr(tr, "_RUNS_CHECKED", [])
+    monkeypatch.setattr(tr, "kernel_current", lambda ke: next(stamps))
+    monkeypatch.setattr(tr.quiet_ticks_nb, "recompile", lambda: compiled.append(True))
+    rep = replay(fresh, quiet=True)
+    assert compiled == [True] and rep["exact"] and rep["quiet_ticks"] > 0
+    # one that never stamps today's: refused, naming the fix, before any tick is run on it
+    monkeypatch.setattr(tr, "_RUNS_CHECKED", [])
+    monkeypatch.setattr(tr, "kernel_current", lambda ke: False)
+    with pytest.raises(RuntimeError, match="not today's sources'.*clear the numba cache"):
+        replay(fresh, quiet=True)
