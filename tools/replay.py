@@ -449,8 +449,9 @@ def _run(eng: Any, link: ReplayLink, col: _Collect, inputs: Inputs, apply: Calla
     it), the run's end made into
     the engine's objects (``Engine.end_stretch``) before anything else reads them. Returns
     the ticks done quiet, those done compiled after a health check in Python, and the wall
-    time (s) the compiled run's first call took to load it (an empty run: start-up, as the
-    engine's kernels loaded before the loop, not timed)."""
+    time (s) of the first kit and the compiled run's first call, which load the engine's
+    compiled quiet tick and the run from numba's cache and check them against today's sources
+    (start-up, as the engine's kernels loaded before the loop: not timed)."""
     apply(inputs.first)
     # a recording begun while the core was armed (the console's record key mid-run) holds no
     # arm command: its operator armed it before the first record. Only the operator's arm
@@ -478,15 +479,15 @@ def _run(eng: Any, link: ReplayLink, col: _Collect, inputs: Inputs, apply: Calla
             apply(tk.before)
         link.t, link.armed = tk.t, tk.armed
         if quiet is not None and ends[i] > i:   # a run rows carry: as far as it goes quiet
+            w0 = time.perf_counter() if warm_s < 0.0 else 0.0
             eng.recorder = None   # (a stretch is made only without a recorder: its ticks
             try:                  # are recorded here, from what each hands out)
                 kit = kit_of()
             finally:
                 eng.recorder = col
             if kit is not None:
-                if warm_s < 0.0:   # (its first call loads the compiled run: not the replay's)
-                    w0 = time.perf_counter()
-                    check_quiet_runs(kit)
+                if warm_s < 0.0:   # the first kit loads the engine's compiled quiet tick and
+                    check_quiet_runs(kit)   # the compiled run (start-up: not the replay's)
                     warm_s = time.perf_counter() - w0
                 k, code = quiet_ticks_nb(kit, rows, spans, ts, i, ends[i], tau, recs)
                 if k:
