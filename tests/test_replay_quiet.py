@@ -62,7 +62,8 @@ def fresh(tmp_path_factory):
 def mid_session(tmp_path_factory):
     """A recording begun in mid-session by the core's record command (test_engine_state's
     Session: paper-calm in a current, the sonar silent 9.5-13.5 s): setpoints and a gain set and
-    a step test holding when it began; through a lost wall."""
+    a step test holding when it began; a gain set and a setpoint stepped while it records
+    (commands between quiet runs); through a lost wall."""
     from test_engine_state import Session
     s = Session(tmp_path_factory.mktemp("mid_session"))
     s.cmd({"op": "arm"})
@@ -72,9 +73,15 @@ def mid_session(tmp_path_factory):
     s.cmd({"op": "step", "key": "x_d", "size": 0.3, "hold_s": 2.0})
     s.run_to(5.5)
     assert s.svc.handle({"op": "record", "path": s.path.name})["ok"]
+    s.run_to(8.0)
+    s.cmd({"op": "set", "key": "kv", "value": 11.0})
+    s.run_to(8.6)
+    s.cmd({"op": "step", "key": "psi_d_deg", "size": 3.0, "hold_s": 1.0})
     s.run_to(12.0)
     s.svc.close_recording()
-    return load_inputs(s.path)
+    inp = load_inputs(s.path)
+    assert sum(1 for tk in inp.ticks for kind, _ in tk.after if kind == "command") >= 2
+    return inp
 
 
 def _same(a: dict, b: dict) -> None:
