@@ -21,6 +21,21 @@ from core.engine import Engine
 from sim.scenario import build, load_scenario
 
 
+def warm_replay() -> None:
+    """The replay's run of quiet ticks (tools.replay.quiet_ticks_nb) with a kit's types, on a
+    calm SERVOING engine's kit: its probe (``check_quiet_runs``: nothing ticked), which also
+    compiles it again where the cache holds an older quiet tick than today's sources."""
+    from tools.replay import check_quiet_runs
+    sim, link, cfg = build(load_scenario("paper-calm"), 1, fidelity="fix")
+    eng = Engine(link, cfg)
+    eng.command({"op": "arm"})
+    run_lockstep(eng, link, 1.0)
+    kit = eng.stretch_kit()
+    if kit is not None:
+        check_quiet_runs(kit)
+        eng.end_stretch()
+
+
 def warm_laws() -> None:
     """The compiled laws with the other argument types they are called with."""
     from core import control, fossen
@@ -65,21 +80,6 @@ def warm_stretch() -> None:
         got = rows_of_samples(link.poll(), rows)
         if got is not None:   # (a tick with a detection: dropped, this is only the warm-up)
             eng.quiet_tick(*got)
-
-
-def warm_replay() -> None:
-    """The replay's run of quiet ticks (tools.replay.quiet_ticks_nb) with a kit's types: an
-    empty run on a calm SERVOING engine's kit (nothing ticked)."""
-    from tools.replay import quiet_ticks_nb
-    sim, link, cfg = build(load_scenario("paper-calm"), 1, fidelity="fix")
-    eng = Engine(link, cfg)
-    eng.command({"op": "arm"})
-    run_lockstep(eng, link, 1.0)
-    kit = eng.stretch_kit()
-    if kit is not None:
-        quiet_ticks_nb(kit, np.zeros((0, 8)), np.zeros((1, 2), dtype=np.int64), np.zeros(1), 0, 0,
-                       np.empty(4), np.zeros((1, 9)))
-        eng.end_stretch()
 
 
 def main() -> None:
