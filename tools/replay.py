@@ -47,6 +47,7 @@ import csv
 import gc
 import json
 import math
+import os
 import sys
 import tempfile
 import time
@@ -55,9 +56,12 @@ from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
+from numba import njit
 
 from core.clock import warm_engine
+from core.engine.stretch import K_PROBE, K_STAMP, kernel_current, quiet_tick_nb
 from core.jsonable import jsonable
+from core.messages import AttitudeSample, DepthSample, DvlSample, GyroSample
 from core.recording import codec
 from core.recording.base import EngineRecorder
 from core.recording import schemas as S
@@ -86,6 +90,9 @@ class _Tick:
     frames_skipped: int = 0
     frames_damaged: int = 0     # recorded frames that do not decode: skipped
     samples_damaged: int = 0    # other recorded samples that do not decode: skipped
+    #: the samples as rows (:func:`sample_row`; a view of ``Inputs.rows``), or None when one
+    #: of them is of a kind a row cannot carry (a frame, the autopilot's...): a Python tick
+    rows: np.ndarray | None = None
 
 
 @dataclass
@@ -106,6 +113,11 @@ class Inputs:
     #: the second process that runs the first half of each frame's detection ahead
     #: (tools.replay_ahead; load_inputs with jobs=2), or None
     ahead: Any = None
+    #: every row-able tick's samples as rows, one block, and each tick's part of it
+    #: (:func:`tick_rows`; each such tick's ``rows`` a view of its part); made by the first
+    #: replay that uses the engine's quiet tick (None until then)
+    rows: np.ndarray | None = None
+    row_spans: np.ndarray | None = None
 
 
 #: what a replay reads of a recording: its inputs, configuration, start state, commands and
@@ -241,6 +253,62 @@ def _t_text(d: Any, m: Any) -> str:
         return f"{t:.3f} s"
     return f"log time {m.log_time} ns"
 
+#: the columns of a sample's row, the layout of the simulator's sensors' rows
+#: (``sim.sensors``) that the engine's quiet tick takes (``Engine.quiet_tick``): column 0 the
+#: kind (0 DVL, 1 gyro, 2 attitude, 3 depth), 1 the time (s), then the values (DVL u, v, w m/s
+#: and altitude m; gyro r rad/s; attitude phi, theta, psi rad; depth z m), column 6 the DVL's
+#: bottom lock (1.0 valid); the others 0
+ROW_COLUMNS = 8
+_NAN = math.nan
+
+
+def sample_row(s: Any) -> tuple | None:
+    """The row of the recorded sample ``s`` (:data:`ROW_COLUMNS` floats), or None when a row
+    cannot carry it exactly: a sample of another kind (a frame, the autopilot's state or text,
+    a device's refusal), a gyro sample marked invalid (a row's gyro is valid), a DVL sample
+    whose lock is not a plain bool, or an invalid one with a velocity or altitude that is a
+    number (an invalid row's are NaN). A row gives back a sample equal to ``s`` field by
+    field (its floats to the bit; ``tests/test_replay_quiet.py``)."""
+    typ = type(s)
+    if typ is GyroSample:
+        return (1.0, s.t, s.r, 0.0, 0.0, 0.0, 0.0, 0.0) if s.valid is True else None
+    if typ is DvlSample:
+        if s.valid is True:
+            return (0.0, s.t, s.u, s.v, s.w, s.altitude, 1.0, 0.0)
+        if s.valid is False and s.u != s.u and s.v != s.v and s.w != s.w and s.altitude != s.altitude:
+            return (0.0, s.t, _NAN, _NAN, _NAN, _NAN, 0.0, 0.0)
+        return None
+    if typ is AttitudeSample:
+        return (2.0, s.t, s.phi, s.theta, s.psi, 0.0, 0.0, 0.0)
+    if typ is DepthSample:
+        return (3.0, s.t, s.z, 0.0, 0.0, 0.0, 0.0, 0.0)
+    return None
+
+
+def tick_rows(ticks: list[_Tick]) -> tuple[np.ndarray, np.ndarray]:
+    """The rows of every tick whose samples all have one (:func:`sample_row`), in one block
+    (float64, shape (n, :data:`ROW_COLUMNS`)), and each tick's part of it (int64, shape
+    (len(ticks), 2): its first row and the one past its last; -1, -1 for a tick rows do not
+    carry); each such tick's ``rows`` set to its part (a view, in the samples' order), the
+    others' left None."""
+    flat: list[tuple] = []
+    spans = np.full((len(ticks), 2), -1, dtype=np.int64)
+    for i, tk in enumerate(ticks):
+        at = len(flat)
+        for s in tk.samples:
+            r = sample_row(s)
+            if r is None:
+                del flat[at:]
+                break
+            flat.append(r)
+        else:
+            spans[i] = at, len(flat)
+    block = np.array(flat, dtype=np.float64).reshape(len(flat), ROW_COLUMNS)
+    for tk, (a, b) in zip(ticks, spans.tolist()):
+        if a >= 0:
+            tk.rows = block[a:b]
+    return block, spans
+
 
 class ReplayLink:
     """The recorded link, tick by tick (:mod:`core.link` interface); thrust goes nowhere."""
@@ -279,6 +347,21 @@ class ReplayLink:
         pass
 
 
+#: the estimate's fields a replay compares, and keeps of its tick records' ``estimate``
+ESTIMATE_COMPARED = ("x", "psi", "z", "ydot")
+
+
+def quiet_record(t: float, rec: list, mode: str) -> dict:
+    """The compared fields of a quiet tick's record at ``t`` (s) in ``mode`` from what it
+    handed out (``rec``: :meth:`_Collect.write_quiet`): the estimate's NaN and infinities
+    None, as the record's rule has them (:func:`core.recording.base.estimate_record`)."""
+    isfinite = math.isfinite
+    x, psi, z, ydot = rec[0], rec[1], rec[2], rec[3]
+    return {"t": t, "mode": mode, "tau": rec[5:9],
+            "estimate": {"x": x if isfinite(x) else None, "psi": psi if isfinite(psi) else None,
+                         "z": z if isfinite(z) else None, "ydot": ydot if isfinite(ydot) else None}}
+
+
 class _Collect(EngineRecorder):
     """What the replayed engine records, the compared fields only.
 
@@ -288,7 +371,9 @@ class _Collect(EngineRecorder):
     outside the engine's loop."""
 
     def __init__(self) -> None:
-        self._ticks: list[tuple] = []     # (t, parts, to_record) of each tick
+        #: (t, parts, to_record) of each Python tick, (ts, recs, mode) of each run of quiet ones
+        self._ticks: list[tuple] = []
+        self._n = 0                       # the ticks recorded
         self._fixes: list[tuple] = []     # (fix, to_record) of each fix
         self._built: tuple[list[dict], list[dict]] | None = None
         self.modes: list[dict] = []
@@ -300,6 +385,14 @@ class _Collect(EngineRecorder):
 
     def write_tick(self, t: float, parts: tuple, to_record: Callable[..., dict]) -> None:
         self._ticks.append((t, parts, to_record))
+        self._n += 1
+
+    def write_quiet(self, ts: np.ndarray, recs: np.ndarray, mode: str) -> None:
+        """A run of ticks the engine did quiet (:func:`quiet_ticks_nb`; it records nothing
+        then): their times ``ts`` (k,), what each handed out ``recs`` (k, 9: the estimate's x,
+        psi, z, ydot, the along-wall speed in force, the thrust sent (4)), their mode."""
+        self._ticks.append((ts, recs, mode))
+        self._n += len(ts)
 
     def write_fix(self, fix: Any, to_record: Callable[[Any], dict]) -> None:
         self._fixes.append((fix, to_record))
@@ -307,15 +400,21 @@ class _Collect(EngineRecorder):
     @property
     def n_ticks(self) -> int:
         """The ticks recorded so far."""
-        return len(self._ticks)
+        return self._n
 
     def _build(self) -> tuple[list[dict], list[dict]]:
-        if self._built is None or len(self._built[0]) != len(self._ticks) \
+        if self._built is None or len(self._built[0]) != self._n \
                 or len(self._built[1]) != len(self._fixes):
             ticks = []
             for t, parts, to_record in self._ticks:
+                if type(t) is np.ndarray:   # a run of quiet ticks: (ts, recs, mode)
+                    ticks.extend(quiet_record(tq, rec, to_record)
+                                 for tq, rec in zip(t.tolist(), parts.tolist()))
+                    continue
                 rec = to_record(*parts)   # Python floats (NaN None): what the JSON reads back as
-                ticks.append({"t": t, "mode": rec["mode"], "estimate": rec["estimate"], "tau": rec["tau"]})
+                est = rec["estimate"]
+                ticks.append({"t": t, "mode": rec["mode"], "tau": rec["tau"], "estimate": None
+                              if est is None else {k: est[k] for k in ESTIMATE_COMPARED}})
             fixes = []
             for fix, to_record in self._fixes:
                 t, rec = fix.t, to_record(fix)
@@ -326,7 +425,8 @@ class _Collect(EngineRecorder):
 
     @property
     def ticks(self) -> list[dict]:
-        """The tick records' compared fields: t, mode, estimate, tau."""
+        """The tick records' compared fields: t, mode, estimate (its compared fields,
+        :data:`ESTIMATE_COMPARED`), tau."""
         return self._build()[0]
 
     @property
@@ -336,11 +436,22 @@ class _Collect(EngineRecorder):
 
 
 def _run(eng: Any, link: ReplayLink, col: _Collect, inputs: Inputs, apply: Callable,
-         progress: Callable[[int, int], None] | None, restored: bool) -> None:
+         progress: Callable[[int, int], None] | None, restored: bool,
+         quiet: QuietRuns | None = None) -> tuple[int, int, float]:
     """The engine's loop over the recorded ticks (what ``x_real_time`` times): the commands
     and health before the first tick, the arming of a recording begun armed, then each tick's
     commands and health before it, its link time, armed state and samples, the tick, and
-    what came after it."""
+    what came after it. ``quiet``: the runs of ticks the engine's quiet tick may take
+    (:class:`QuietRuns`), each run from the engine's kit (``Engine.stretch_kit``) in one
+    compiled call (:func:`quiet_ticks_nb`) as far as it goes quiet; a tick it breaks on
+    finished by ``Engine.finish_tick`` (which records it when Python finishes it; when the tick
+    goes on compiled after its health check, it is recorded here from the engine as it left
+    it), the run's end made into
+    the engine's objects (``Engine.end_stretch``) before anything else reads them. Returns
+    the ticks done quiet, those done compiled after a health check in Python, and the wall
+    time (s) of the first kit and the compiled run's first call, which load the engine's
+    compiled quiet tick and the run from numba's cache and check them against today's sources
+    (start-up, as the engine's kernels loaded before the loop: not timed)."""
     apply(inputs.first)
     # a recording begun while the core was armed (the console's record key mid-run) holds no
     # arm command: its operator armed it before the first record. Only the operator's arm
@@ -350,28 +461,162 @@ def _run(eng: Any, link: ReplayLink, col: _Collect, inputs: Inputs, apply: Calla
             and inputs.ticks_rec[0].get("mode") not in (None, "DISARMED") and not eng.armed):
         eng.command({"op": "arm"})
     tick = eng.tick
-    if progress is None:
-        for tk in inputs.ticks:
-            if tk.before:
-                apply(tk.before)
-            # (the recording's own list: the engine reads a poll's samples, never changes them)
-            link.t, link.armed, link.samples = tk.t, tk.armed, tk.samples
-            tick()
-            if tk.after:
-                apply(tk.after)
-        return
-    missing = 0
-    for tk in inputs.ticks:
+    write_tick, tick_record = col.write_tick, eng.tick_record
+    ticks = inputs.ticks
+    n = len(ticks)
+    if quiet is not None:
+        ends, spans, ts, recs = quiet.ends, quiet.spans, quiet.ts, quiet.recs
+        rows, tau, kit_of = inputs.rows, np.empty(4), eng.stretch_kit
+    done = resumed = i = 0
+    warm_s = -1.0
+    if progress is not None:   # the frames the recording lacks, up to each tick
+        missing = np.cumsum([tk.frames_dropped + tk.frames_skipped + tk.frames_damaged
+                             for tk in ticks]).tolist()
+    at = PROGRESS_EVERY if progress is not None else n + 1
+    while i < n:
+        tk = ticks[i]
         if tk.before:
             apply(tk.before)
-        link.t, link.armed, link.samples = tk.t, tk.armed, tk.samples
-        missing += tk.frames_dropped + tk.frames_skipped + tk.frames_damaged
+        link.t, link.armed = tk.t, tk.armed
+        if quiet is not None and ends[i] > i:   # a run rows carry: as far as it goes quiet
+            w0 = time.perf_counter() if warm_s < 0.0 else 0.0
+            eng.recorder = None   # (a stretch is made only without a recorder: its ticks
+            try:                  # are recorded here, from what each hands out)
+                kit = kit_of()
+            finally:
+                eng.recorder = col
+            if kit is not None:
+                if warm_s < 0.0:   # the first kit loads the engine's compiled quiet tick and
+                    check_quiet_runs(kit)   # the compiled run (start-up: not the replay's)
+                    warm_s = time.perf_counter() - w0
+                k, code = quiet_ticks_nb(kit, rows, spans, ts, i, ends[i], tau, recs)
+                if k:
+                    col.write_quiet(ts[i:i + k], recs[i:i + k], eng.mode)
+                    done += k
+                    i += k
+                    link.t = ticks[i - 1].t
+                if code:   # the tick it broke on, finished by Python (which records it)
+                    tk = ticks[i]
+                    link.t = tk.t
+                    n_rec = col.n_ticks
+                    eng.finish_tick(code, rows[spans[i, 0]:spans[i, 1]], spans[i, 1] - spans[i, 0])
+                    if col.n_ticks == n_rec:   # or it went on compiled after its health check
+                        resumed += 1
+                        write_tick(tk.t, (eng.mode, eng._tick_samples, eng.estimate,
+                                          eng.tau.tolist(), eng.errors), tick_record)
+                    i += 1
+                else:      # the run's end: the engine's objects as its last tick left them
+                    tk = ticks[i - 1]   # (a Python tick next, with nothing before it, ends it)
+                    if tk.after or i == n or ticks[i].rows is not None or ticks[i].before:
+                        eng.end_stretch()
+                if tk.after:
+                    apply(tk.after)
+                if i >= at:
+                    progress(i, missing[i - 1])
+                    at = (i // PROGRESS_EVERY + 1) * PROGRESS_EVERY
+                continue
+        # (the recording's own list: the engine reads a poll's samples, never changes them)
+        link.samples = tk.samples
         tick()
         if tk.after:
             apply(tk.after)
-        if col.n_ticks % PROGRESS_EVERY == 0:
-            progress(col.n_ticks, missing)
-    progress(col.n_ticks, missing)
+        i += 1
+        if i >= at:
+            progress(i, missing[i - 1])
+            at = (i // PROGRESS_EVERY + 1) * PROGRESS_EVERY
+    if progress is not None:
+        progress(n, missing[-1] if n else 0)
+    return done, resumed, max(warm_s, 0.0)
+
+
+@dataclass
+class QuietRuns:
+    """Where a replay's ticks may go quiet (:func:`quiet_runs`): ``ends[i]`` the end
+    (exclusive) of the run of ticks from tick i that rows carry (i: none), with no commands
+    or health between them and one armed state; ``spans`` (n, 2) each tick's part of the
+    inputs' rows; ``ts`` (n,) the ticks' times, s; ``recs`` (n, 9) what each quiet tick
+    hands out (written by :func:`quiet_ticks_nb`)."""
+
+    ends: np.ndarray
+    spans: np.ndarray
+    ts: np.ndarray
+    recs: np.ndarray
+
+
+def quiet_runs(inputs: Inputs) -> QuietRuns:
+    """The runs of :class:`QuietRuns` of ``inputs`` (its rows made if not yet:
+    :func:`tick_rows`). A run stops after a tick with commands or health after it, before one
+    with any before it, one rows do not carry, or a change of the link's armed state."""
+    if inputs.rows is None:
+        inputs.rows, inputs.row_spans = tick_rows(inputs.ticks)
+    ticks, n = inputs.ticks, len(inputs.ticks)
+    ends = np.zeros(n, dtype=np.int64)
+    for i in range(n - 1, -1, -1):
+        tk = ticks[i]
+        if tk.rows is None:
+            ends[i] = i
+        elif tk.after or i + 1 == n:
+            ends[i] = i + 1
+        else:
+            nx = ticks[i + 1]
+            ends[i] = ends[i + 1] if (nx.rows is not None and not nx.before
+                                      and nx.armed == tk.armed) else i + 1
+    ts = np.array([tk.t for tk in ticks], dtype=np.float64)
+    return QuietRuns(ends, inputs.row_spans, ts, np.zeros((n, 9)))
+
+
+#: whether this process's :func:`quiet_ticks_nb` was checked against today's sources
+_RUNS_CHECKED: list = []
+
+
+def check_quiet_runs(kit: tuple) -> None:
+    """Probe :func:`quiet_ticks_nb` on the engine's ``kit`` (once a process; the call that
+    loads it): numba keys its cache on this file only, so a cached copy may hold an older
+    :func:`core.engine.stretch.quiet_tick_nb` than today's. The probe (a call that only
+    stamps the kit with the sources it was compiled from, ``K_STAMP``: an older copy finds a
+    time before the estimator's history and stops there) tells; on another's stamp it is
+    compiled again (:func:`core.engine.stretch.check_kernel`'s rule for the engine's own).
+
+    Raises
+    ------
+    RuntimeError
+        If even a fresh compilation does not stamp today's sources.
+    """
+    if _RUNS_CHECKED:
+        return
+    ke = kit[8]
+    rows, spans, ts = np.zeros((1, ROW_COLUMNS)), np.zeros((1, 2), dtype=np.int64), np.full(1, -math.inf)
+    for _ in range(2):
+        ke[K_STAMP], ke[K_PROBE] = 0.0, 1.0
+        quiet_ticks_nb(kit, rows, spans, ts, 0, 1, np.zeros(4), np.zeros((1, 9)))
+        ke[K_PROBE] = 0.0
+        if kernel_current(ke):
+            _RUNS_CHECKED.append(True)
+            return
+        quiet_ticks_nb.recompile()
+    raise RuntimeError("tools.replay.quiet_ticks_nb: its compiled code is not today's sources' "
+                       "(clear the numba cache: the __pycache__ folders)")
+
+
+@njit(cache=True)
+def quiet_ticks_nb(kit, rows: np.ndarray, spans: np.ndarray, ts: np.ndarray, i: int, j: int,
+                   tau: np.ndarray, recs: np.ndarray) -> tuple:
+    """The engine's quiet ticks i .. j-1 (:func:`core.engine.stretch.quiet_tick_nb`, each from
+    its rows ``rows[spans[k, 0]:spans[k, 1]]`` at ``ts[k]`` s, what it hands out into
+    ``recs[k]``) in order, until one breaks. Returns (the ticks done quiet, the code of the
+    one it broke on or 0)."""
+    for k in range(i, j):
+        a, b = spans[k, 0], spans[k, 1]
+        code = quiet_tick_nb(kit, rows[a:b], b - a, ts[k], tau, recs[k])
+        if code != 0:
+            return k - i, code
+    return j - i, 0
+
+
+def quiet_enabled(quiet: bool | None = None) -> bool:
+    """Whether a replay uses the engine's quiet tick: ``quiet`` if given, else unless the
+    environment's ``SONARSERVO_STRETCH`` is ``0`` (the stretch's one switch)."""
+    return os.environ.get("SONARSERVO_STRETCH", "1") != "0" if quiet is None else bool(quiet)
 
 
 def parse_sets(items: list[str]) -> dict:
@@ -424,14 +669,19 @@ def _with_scan(cfg: Any, values: dict) -> Any:
 
 
 def replay(inputs: Inputs, overrides: dict | None = None,
-           progress: Callable[[int, int], None] | None = None, jobs: int | None = None) -> dict:
+           progress: Callable[[int, int], None] | None = None, jobs: int | None = None,
+           quiet: bool | None = None) -> dict:
     """Run the engine on ``inputs`` with ``overrides``; the report (module docstring).
     ``progress(ticks, frames_missing)`` every :data:`PROGRESS_EVERY` ticks and at the end:
     the ticks replayed so far, and the sonar frames among them the recording lacks (dropped,
     skipped or damaged: the replay cannot be exact on them). ``jobs``: 1 detects every
     frame in this process; None or 2: the first half of each frame's detection runs ahead
     in the second process ``inputs.ahead`` when :func:`load_inputs` forked one
-    (:mod:`tools.replay_ahead`; the same report either way)."""
+    (:mod:`tools.replay_ahead`; the same report either way). ``quiet`` (default: unless
+    ``SONARSERVO_STRETCH=0``, :func:`quiet_enabled`): the runs of ticks whose samples rows
+    carry go through the engine's compiled quiet tick (:func:`_run`; the same report either
+    way; ``quiet_ticks`` counts the ticks done compiled all through,
+    ``quiet_after_health_check`` those done compiled after their health check in Python)."""
     from core.engine import Engine
     overrides = dict(overrides or {})
     scan_over = {k: overrides.pop(k) for k in [k for k in overrides if k.startswith(SCAN_PREFIX)]}
@@ -486,10 +736,16 @@ def replay(inputs: Inputs, overrides: dict | None = None,
     if ahead is not None:   # the first half of each frame's detection in the second process
         ahead.start(eng.detector, eng.config.mount)
         eng.detector.ahead = ahead
+    runs = None
+    if hasattr(eng, "stretch_kit"):
+        eng.stretch_on = quiet_enabled(quiet)   # (the engine's own switch, as the replay's)
+        if eng.stretch_on:
+            with gc_paused():   # (outside the timed loop)
+                runs = quiet_runs(inputs)
     try:
         w0 = time.perf_counter()
-        _run(eng, link, col, inputs, apply, progress, restored)
-        wall = time.perf_counter() - w0
+        n_quiet, n_resumed, warm_s = _run(eng, link, col, inputs, apply, progress, restored, runs)
+        wall = time.perf_counter() - w0 - warm_s
     finally:
         if ahead is not None:
             ahead.finish()
@@ -517,7 +773,9 @@ def replay(inputs: Inputs, overrides: dict | None = None,
                 "frames_skipped": skipped, "frames_damaged": damaged,
                 "samples_damaged": samples_damaged, "damage": list(inputs.damage),
                 "cut": inputs.cut, "jobs": 2 if ahead is not None else 1,
-                "frames_detected_ahead": ahead.taken if ahead is not None else 0})
+                "frames_detected_ahead": ahead.taken if ahead is not None else 0,
+                "quiet": runs is not None, "quiet_ticks": n_quiet,
+                "quiet_after_health_check": n_resumed})
     rep["ticks_unpaired"] = unpaired   # ticks recorded or replayed with no counterpart (damage)
     rep["series"] = {"recorded": recorded, "replayed": replayed,
                      "fixes_recorded": inputs.fixes_rec, "fixes_replayed": col.fixes}
