@@ -12,7 +12,7 @@ import struct
 import numpy as np
 import pytest
 
-from core.engine.stretch import BREAK_INTAKE, K_T
+from core.engine.stretch import BREAK_INTAKE, K_STAMP, K_T, STAMP
 from core.messages import AttitudeSample, DepthSample, DvlSample, GyroSample, SonarFrame
 from sim.experiments.run import run_scenario
 from sim.scenario import load_scenario
@@ -46,8 +46,9 @@ def always_breaks(kit, rows, spans, ts, i, j, tau, recs):
     """A stand-in for the compiled run of quiet ticks that breaks on its first tick, before
     its intake (the contract's "always breaks" case): every tick finished by Python
     (``Engine.finish_tick``). As the compiled tick does before its intake, it notes the
-    tick's time in the kit's figures (``ke[K_T]``), where ``finish_tick`` reads it."""
-    kit[8][K_T] = ts[i]
+    tick's time in the kit's figures (``ke[K_T]``), where ``finish_tick`` reads it, and
+    stamps the kit with today's sources (``ke[K_STAMP]``, which ``finish_tick`` checks)."""
+    kit[8][K_T], kit[8][K_STAMP] = ts[i], STAMP
     return 0, BREAK_INTAKE
 
 
