@@ -49,6 +49,8 @@ import json
 import math
 import sys
 import time
+from collections import Counter
+from itertools import compress
 from pathlib import Path
 from typing import Any
 
@@ -140,6 +142,24 @@ def score_states(S: np.ndarray, world: Any, faces: np.ndarray, normals: np.ndarr
         if c < closest:
             closest = c
     return truth, closest
+
+
+def mode_times(modes: list[str], dt: float) -> dict[str, float]:
+    """Each mode's time, s: ``dt`` added once a tick of it, the same float additions as
+    ``v = v + dt`` from 0.0 (``np.add.accumulate`` runs them in order), the modes in the order
+    first seen."""
+    counts = Counter(modes)
+    if not counts:
+        return {}
+    run = np.add.accumulate(np.full(max(counts.values()), float(dt)))
+    return {md: float(run[c - 1]) for md, c in counts.items()}
+
+
+def fraction_in_mode(modes: list[str], keep: np.ndarray, mode: str) -> float:
+    """The fraction of the ticks kept (``keep``, bool (len(modes),), at least one) spent in
+    ``mode``: ``np.mean`` of their booleans (the count over the number, one division)."""
+    kept = list(compress(modes, keep.tolist()))
+    return kept.count(mode) / len(kept)
 
 
 def _moving_average(a: np.ndarray, n: int) -> np.ndarray:
@@ -469,7 +489,7 @@ def _run(scenario: Any, seed: int | None, duration: float | None, record: str | 
     segments, scored = [], np.zeros(len(t), bool)
     start, score_from, in_corner = 0.0, settle, False
     bounds = []
-    for i, md in enumerate(modes[:len(t)]):
+    for i, md in (enumerate(modes[:len(t)]) if "CORNER" in modes else ()):   # (none: one straight)
         if md == "CORNER" and not in_corner:
             bounds.append((start, t[i], score_from))
             in_corner = True
@@ -478,13 +498,14 @@ def _run(scenario: Any, seed: int | None, duration: float | None, record: str | 
             start, score_from = t[i], t[i] + sc.corner_settle_s
     if not in_corner:
         bounds.append((start, t[-1] + dt if len(t) else 0.0, score_from))
+    one = len(bounds) == 1      # one straight: its figures are the run's, computed once below
     for t0, t1, ts in bounds:
         m = (t >= ts - 1e-9) & (t < t1 - 1e-9)
         scored |= m
         segments.append({"start_s": float(t0), "end_s": float(t1), "scored_from_s": float(ts),
-                         "scored": bool(m.any()), **metrics(m)})
-    overall = metrics(scored)
-    if len(segments) == 1:  # one straight: the run's figures exactly as they always were
+                         "scored": bool(m.any()), **({} if one else metrics(m))})
+    overall = {} if one else metrics(scored)
+    if one:  # one straight: the run's figures exactly as they always were
         m = t >= settle - 1e-9
         eyd_avg = _moving_average(eyd, nav)
         t_avg = t[nav - 1:] if len(t) >= nav else t[-1:]
@@ -496,9 +517,7 @@ def _run(scenario: Any, seed: int | None, duration: float | None, record: str | 
         segments[0].update(overall)
     else:
         m = scored
-    time_in_mode: dict[str, float] = {}
-    for md in modes:
-        time_in_mode[md] = time_in_mode.get(md, 0.0) + dt
+    time_in_mode = mode_times(modes, dt)
     end_wall = wall_of(simulator.eta)
     travel = 1.0 if engine.follower.setpoint.ydot_d >= 0.0 else -1.0
     end_dist = (end_wall.half_length - travel * end_wall.along_coordinate(sonar_xy(simulator.eta))
@@ -537,8 +556,7 @@ def _run(scenario: Any, seed: int | None, duration: float | None, record: str | 
         "false_second_line_examples": seconds["examples"],
         "saturation_fraction": sat_ticks / max(1, ticks),
         "final_mode": engine.mode,
-        "servoing_fraction_after_settle": (float(np.mean([md == "SERVOING" for md, keep in zip(modes, m) if keep]))
-                                           if m.any() else math.nan),
+        "servoing_fraction_after_settle": (fraction_in_mode(modes, m, "SERVOING") if m.any() else math.nan),
         "ticks": ticks, "wall_time_s": wall_time,
         "realtime_factor": dur / wall_time if wall_time > 0 else math.inf,
         # CPU time of this process: less sensitive than wall time to other load on the machine
