@@ -650,6 +650,13 @@ def parse_scenario(text: str, name: str, source: str) -> Scenario:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{source}: not valid TOML: {exc}") from None
+    return scenario_from_tables(data, name, source)
+
+
+def scenario_from_tables(data: dict, name: str, source: str) -> Scenario:
+    """Validate a scenario file's tables as :func:`tomllib.loads` read them (``data``, left
+    unchanged): :func:`parse_scenario` after its text is read, for a caller that reads the
+    same tables itself (a campaign run's row: the text read once)."""
     for table, body in data.items():
         if table not in _TABLES:
             raise _err(source, table, None, f"unknown table; known: {', '.join(sorted(_TABLES))}")
@@ -817,11 +824,25 @@ def _parse_world(source: str, w: dict) -> dict:
     return out
 
 
+#: [modes] tables the engine's validators passed, each as (key, type, value) items: a
+#: process parsing many scenarios of one [modes] (a campaign's runs) builds the check's
+#: EngineConfig once, not once a run besides the run's own (:func:`build`)
+_MODES_PASSED: set[tuple] = set()
+
+
 def _parse_modes(source: str, m: dict) -> dict:
     """The [modes] table as core.engine.EngineConfig keyword arguments; the engine's own
-    validators judge them (core.validate), the error names the table and key."""
+    validators judge them (core.validate), the error names the table and key. A table the
+    validators passed before (:data:`_MODES_PASSED`: the same keys, values and their types)
+    is not judged again."""
     from core.engine import EngineConfig
     out = {MODE_KEYS[k]: v for k, v in m.items()}
+    seen = tuple((k, type(v), v) for k, v in m.items())
+    try:
+        if seen in _MODES_PASSED:
+            return out
+    except TypeError:       # an unhashable value (an array): judged below, and refused there
+        seen = None
     try:
         EngineConfig(**out)
     except ValueError as exc:
@@ -831,6 +852,8 @@ def _parse_modes(source: str, m: dict) -> dict:
             if msg.startswith(field_name + ":"):
                 msg = key + msg[len(field_name):]
         raise ScenarioError(f"{source}: [modes] {msg}") from None
+    if seen is not None and len(_MODES_PASSED) < 64:
+        _MODES_PASSED.add(seen)
     return out
 
 

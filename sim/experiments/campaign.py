@@ -61,9 +61,8 @@ from core.jsonable import jsonable
 from core.validate import OptionParser, bounded, option, writable_file
 from sim.experiments.executor import Executor, ExecutorError
 from sim.fidelity import add_fidelity_option
-from sim.experiments.progress import CommandProgress
 from sim.faults import FAULT_KINDS
-from sim.scenario import BUILTINS, SCENARIO_HELP, ScenarioError, parse_scenario
+from sim.scenario import BUILTINS, SCENARIO_HELP, ScenarioError, parse_scenario, scenario_from_tables
 
 PROG = "sonarservo campaign"
 #: a run must keep the sonar head this far from every wall, m
@@ -203,6 +202,13 @@ def _wall_normal_deg(base_text: str, scenario: str) -> float:
     return float(scenario_wall(parse_scenario(base_text, "base", scenario)).normal_deg)
 
 
+@functools.lru_cache(maxsize=8)
+def _base_tables(base_text: str) -> dict:
+    """The base scenario's tables, read once for all its runs (:func:`randomise` copies them
+    before it draws, so they stay as read)."""
+    return tomllib.loads(base_text)
+
+
 def _toml_value(v: Any) -> str:
     if isinstance(v, bool):
         return "true" if v else "false"
@@ -234,7 +240,7 @@ def run_text(base_text: str, scenario: str, campaign_seed: int, index: int, dura
              fault_probability: float = FAULT_PROBABILITY,
              sonar_loss_in_current: float = SONAR_LOSS_IN_CURRENT_PROBABILITY) -> str:
     """The whole scenario file of run ``index`` (what ``--write-scenario`` writes)."""
-    data = randomise(tomllib.loads(base_text), campaign_seed, index, duration_s, fault_probability,
+    data = randomise(_base_tables(base_text), campaign_seed, index, duration_s, fault_probability,
                      sonar_loss_in_current, _wall_normal_deg(base_text, scenario))
     head = (f"# sonarservo campaign {scenario} --seed {campaign_seed}: run {index}\n"
             f"# reproduce: sonarservo run THIS_FILE --json -")
@@ -266,7 +272,9 @@ def judge(s: dict, expect: str, duration_s: float,
 
 def run_task(task: tuple) -> dict:
     """One campaign run (the executor's unit of work): ``(index, text, expect[, fidelity])``
-    -> its row (``fidelity`` the sonar's, "image" when not given)."""
+    -> its row (``fidelity`` the sonar's, "image" when not given). The text is read once: the
+    row's draws and the run's scenario (:func:`sim.scenario.scenario_from_tables`) from the
+    same tables."""
     from sim.experiments.run import run_scenario
     index, text, expect, *more = task
     fidelity = more[0] if more else "image"
@@ -278,7 +286,7 @@ def run_task(task: tuple) -> dict:
                            "initial_z": data["initial"]["z"], "wave_height_m": data["waves"]["height_m"],
                            "current_mps": data["current"]["speed_mps"], "model_error": data["model"]["error"]}
     try:
-        s = run_scenario(parse_scenario(text, f"run{index}", f"campaign run {index}"),
+        s = run_scenario(scenario_from_tables(data, f"run{index}", f"campaign run {index}"),
                          keep_series=False, fidelity=fidelity)["summary"]
     except (ScenarioError, ValueError, ArithmeticError) as exc:
         s = {"error": f"{type(exc).__name__}: {exc}"}
@@ -381,6 +389,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"wrote run {idx} to {path}; reproduce it with: sonarservo run {path}")
             return 0
         tasks = [(i, t, args.expect, args.fidelity) for i, t in enumerate(texts)]
+        from sim.experiments.progress import CommandProgress   # the parent's alone (not a worker's)
         w0 = time.perf_counter()
         with Executor(args.jobs, args.scheduler) as ex, CommandProgress(PROG, len(tasks), "runs") as bar:
             where = ex.describe()
