@@ -9,6 +9,9 @@ Measures, in one process, interleaved so that machine load hits both alike:
   fidelity, medians of ``--repeats`` runs, and their ratio;
 * one ping: the renderer and the detector (image) against the fix-level sonar and the
   detector's judging of its detection (fix), CPU microseconds per ping;
+* the share of the loop's ticks run in stretches (:mod:`sim.stretch`; ``SONARSERVO_STRETCH=0``
+  in the environment runs the per-tick path: the figures of the tree before it) and the
+  reasons the others ran per tick;
 * where the fix-fidelity loop's time goes: a cProfile of one run on this thread's CPU clock
   (``time.thread_time``), the cumulative time of the engine's tick and its parts, the
   simulator's step and its parts, the run's per-tick bookkeeping (``on_tick``, with the
@@ -60,8 +63,13 @@ PARTS = (("engine tick", ("core/engine/__init__.py", "tick")),
          ("run bookkeeping (on_tick)", ("sim/experiments/run.py", "on_tick")))
 
 
+#: each fidelity's last loop's ``stretch`` (sim.stretch: the share of ticks in stretches)
+STRETCH: dict[str, dict] = {}
+
+
 def loop(sc, fidelity: str, duration: float) -> tuple[float, float]:
     s = run_scenario(sc, 3, duration, keep_series=False, fidelity=fidelity)["summary"]
+    STRETCH[fidelity] = s.get("stretch", {})
     return s["realtime_factor"], s["realtime_factor_cpu"]
 
 
@@ -92,7 +100,8 @@ def breakdown(sc, duration: float) -> list[tuple[str, float]]:
     run_scenario(sc, 3, duration, keep_series=False, fidelity="fix")
     pr.disable()
     st = pstats.Stats(pr).stats
-    total = next(v[3] for k, v in st.items() if k[0].endswith("core/clock.py") and k[2] == "run_lockstep")
+    total = max(v[3] for k, v in st.items()   # (sim.stretch's loop, or core.clock's per tick)
+                if k[0].endswith(("core/clock.py", "sim/stretch.py")) and k[2] == "run_lockstep")
     rows = []
     for label, (suffix, name) in PARTS:
         names = (name,) if isinstance(name, str) else name
@@ -122,6 +131,10 @@ def main() -> int:
         print(f"  {fid:<5}  {med[fid][0]:7.1f}x  {med[fid][1]:7.1f}x CPU")
     print(f"  fix / image: {med['fix'][0] / med['image'][0]:.2f} (wall), "
           f"{med['fix'][1] / med['image'][1]:.2f} (CPU)")
+    for fid, st in STRETCH.items():
+        if st:
+            print(f"  {fid:<5}  {st['share'] * 100:5.1f} % of ticks in {st['stretches']} stretches; "
+                  f"per tick: {st['python_ticks']}; breaks: {st['breaks']}")
     pc = ping_cost(a.pings)
     print(f"one ping, CPU: image (render + detect) {pc['image']:.0f} us, fix (draw + judge) "
           f"{pc['fix']:.0f} us: {pc['image'] / pc['fix']:.1f}x; at 2 Hz "

@@ -54,7 +54,7 @@ from typing import Any
 
 import numpy as np
 
-from core.clock import WARM_PARTS, run_lockstep, warm_engine
+from core.clock import WARM_PARTS, warm_engine
 from core.defaults import apply_defaults, defaults_path, load_defaults
 from core.engine import Engine
 from core.fossen import wrap
@@ -63,6 +63,7 @@ from core.recording import check_record_path, open_recorder
 from core.validate import OptionParser, frame_every, option, writable_file
 from sim.scenario import SCENARIO_HELP, ScenarioError, build, load_scenario
 from sim.fidelity import add_fidelity_option, check_fidelity
+from sim.stretch import StretchStats, run_lockstep
 from sim.truth import (LEVER_ARM, false_second_lines, followed_wall, sonar_xy, true_wall_state,
                        true_wall_state_and_sonar, wall_face, wall_states)
 
@@ -164,7 +165,7 @@ def _scenario_source(sc: Any, seed: int) -> dict:
 def run_scenario(scenario: Any, seed: int | None = None, duration: float | None = None,
                  record: str | None = None, keep_series: bool = True,
                  defaults_file: str | None = None, record_frames: int | None = None,
-                 fidelity: str = "image") -> dict:
+                 fidelity: str = "image", stretch: bool | None = None) -> dict:
     """Run one scenario in lockstep and score it.
 
     ``fidelity``: the simulated sonar's (``--fidelity``; :mod:`sim.sonar.fixlevel`): "image"
@@ -178,6 +179,12 @@ def run_scenario(scenario: Any, seed: int | None = None, duration: float | None 
     ``record_frames``: it keeps every Nth sonar frame (``--record-frames``; None = every
     frame, 0 = none).
 
+    ``stretch``: run the steady ticks between events as compiled stretches
+    (:mod:`sim.stretch`; the same results to the bit); None = unless the environment's
+    ``SONARSERVO_STRETCH`` is "0". The summary's ``stretch`` says the share of ticks that ran
+    in stretches and why the others did not (a timing-like field: it differs between the
+    paths, nothing else does).
+
     Returns
     -------
     dict
@@ -185,12 +192,12 @@ def run_scenario(scenario: Any, seed: int | None = None, duration: float | None 
         the :data:`CSV_COLUMNS` except ``mode``, one row per tick) and ``modes``.
     """
     return _run(scenario, seed, duration, record, keep_series, defaults_file, record_frames,
-                fidelity)
+                fidelity, stretch)
 
 
 def _run(scenario: Any, seed: int | None, duration: float | None, record: str | None,
          keep_series: bool, defaults_file: str | None, record_frames: int | None = None,
-         fidelity: str = "image") -> dict:
+         fidelity: str = "image", stretch: bool | None = None) -> dict:
 
     sc = scenario
     seed = sc.seed if seed is None else int(seed)
@@ -423,13 +430,70 @@ def _run(scenario: Any, seed: int | None, duration: float | None, record: str | 
             flush_rows()
             keep_poses()
 
+    period = cfg.period_s
+
+    def stretch_room(eng: Any) -> int:
+        """The ticks from now a stretch may run before one of the run's own events (the
+        schedule's next item, the block's flush, the series' end, a fault's next change or the
+        injector's next command) or 0: each of them the per-tick way (:mod:`sim.stretch`)."""
+        if rec is not None or ident_ticks is not None or k >= n:
+            return 0
+        room = min(n - k, block_ticks - (k - cur[3]))   # its last tick flushes the block
+        t = eng.t
+        if sched:   # the item's tick (the first at t_s or after) and those after it: per-tick
+            room = min(room, int((sched[0].t_s - t) / period) - 1)
+        if injector is not None:
+            quiet_until = getattr(injector, "quiet_until", None)
+            if quiet_until is None:
+                return 0
+            room = min(room, int(min(max((quiet_until(t) - t) / period, 0.0), 1e9)) - 1)
+        return room
+
+    def on_stretch(recs: np.ndarray) -> None:
+        """A stretch's ticks (:data:`sim.stretch.RECORD_COLUMNS`, a row each) taken as
+        ``on_tick`` takes each of its ticks: its records into the block, its modes, its
+        count, the block flushed where it ends one. A stretch changes no mode, takes no fix,
+        saturates no axis and meets no schedule item or fault (the kits and
+        :func:`stretch_room` bound it so), so nothing else of ``on_tick`` happens in it."""
+        nonlocal k, sp_seen, x_d, psi_d_deg, z_d, ydot_d
+        m = recs.shape[0]
+        mode = engine.mode
+        if mode != mode_seen or engine.fixes_accepted != fixes_seen or engine.frame_id != frames_seen:
+            raise RuntimeError(f"a stretch of {m} ticks to {engine.t:.3f} s changed the mode or "
+                               f"took a frame (the stretch's contract: sim.stretch)")
+        sp = engine.follower.setpoint
+        if sp is not sp_seen:
+            sp_seen, x_d, psi_d_deg, z_d, ydot_d = sp, sp.x_d, sp.psi_d_deg, sp.z_d, sp.ydot_d
+        A = np.empty((m, width))
+        A[:, 0:2] = recs[:, 0:2]             # t, est.x
+        A[:, 2] = x_d
+        A[:, 3] = recs[:, 2]                 # est.psi
+        A[:, 4] = psi_d_deg
+        A[:, 5] = recs[:, 3]                 # est.z
+        A[:, 6] = z_d
+        A[:, 7] = recs[:, 4]                 # est.ydot
+        A[:, 8] = ydot_d
+        yd = recs[:, 5]                      # ydot_d_in_force, NaN for None
+        A[:, 9] = np.where(yd != yd, ydot_d, yd)
+        A[:, 10:14] = recs[:, 6:10]          # tau
+        A[:, 14:] = recs[:, 10:22]           # the state (eta, nu)
+        put(A.ravel().tolist())
+        modes.extend([mode] * m)
+        k += m
+        if k - cur[3] == block_ticks and k <= n:
+            flush_rows()
+            keep_poses()
+
+    on_tick.stretch_room, on_tick.on_stretch = stretch_room, on_stretch
+    stretch_stats = StretchStats()
+
     # the engine's compiled kernels loaded before the loop is timed (start-up, not the loop:
     # bench/bench_startup.py measures it), as a real-time loop loads them before its first
     # tick; at fix fidelity no image is detected, so the detector's are left unloaded
     warm_engine(engine, WARM_PARTS if fidelity == "image" else ("follower", "surge_monitor"))
     w0, c0 = time.perf_counter(), time.process_time()
     try:
-        ticks = run_lockstep(engine, link, dur, on_tick)
+        ticks = run_lockstep(engine, link, dur, on_tick, stretch, stretch_stats)
     finally:
         wall_time = time.perf_counter() - w0
         cpu_time = time.process_time() - c0
@@ -543,6 +607,9 @@ def _run(scenario: Any, seed: int | None, duration: float | None, record: str | 
         "realtime_factor": dur / wall_time if wall_time > 0 else math.inf,
         # CPU time of this process: less sensitive than wall time to other load on the machine
         "cpu_time_s": cpu_time, "realtime_factor_cpu": dur / cpu_time if cpu_time > 0 else math.inf,
+        # the share of ticks run in stretches (sim.stretch) and why the others were not: like
+        # the timing fields, the one field that differs between the two paths
+        "stretch": stretch_stats.as_json(),
     }
     if engine.sonar_beams:   # a scanning sonar (core.engine.scanning): its rates and the estimate's error
         summary["scan"] = scan_figures(engine, rows, m, dur)

@@ -1,0 +1,246 @@
+"""THE STRETCH: a lockstep run's steady ticks between events run as compiled calls.
+
+A lockstep run (:func:`core.clock.run_lockstep`) does per tick ``link.advance(period)``,
+``engine.tick()`` and the run's ``on_tick(engine)``, ~110 Python calls a tick. Between events
+almost every tick is quiet: no sonar frame captured or delivered, no health check, no mode
+change, nothing saturated. :func:`run_lockstep` here runs such ticks as *stretches*, each tick
+three compiled calls on arrays, with no Python object made:
+
+    m = sim_tick_nb(SK, rows)                          # the simulator's control period
+    code = quiet_tick_nb(EK, rows, m, t, tau, rec)     # the engine's quiet tick from its rows
+    send_tau_nb(SK, tau)                               # the command for the next period
+    the run's record of the tick (t, the estimate, tau, the state) into the stretch's block
+
+and the Python objects (samples, the estimate, stats, the run's records) are made at the
+stretch's end (``SimLink.note_stretch``, ``Engine.end_stretch``, the run's ``on_stretch``).
+
+**The contract** (docs/PERFORMANCE.md "The stretch (session 13)"): every kit call either
+completes its tick exactly as the Python path would, or returns a code and the Python path
+finishes the tick: the simulator's (``m < 0``) having changed nothing, so the driver runs
+``link.advance`` + ``engine.tick`` + ``on_tick`` for that tick; the engine's (``code > 0``) at
+a stage boundary, so the driver hands the tick's rows to the link as sample objects
+(``SimLink.hand_rows``) and ``Engine.finish_tick`` completes the tick. Every JSON field but
+the timing ones and every series value are then those of the per-tick path
+(tests/test_stretch_run.py runs both).
+
+A stretch's length is bounded before it starts, in Python, by the events known ahead: the
+engine's (``Engine.stretch_bound``: the health check, the calm's ``until``), the simulator's
+(``Simulator.stretch_bound``: the next sonar capture or delivery, a fault's next change) and
+the run's (``on_tick.stretch_room``: the schedule's next item, the block flush, the series'
+end); and by the run's end. A stretch is used only where it is exact: the kits say None (a
+recorder, an ident, an open tuning segment, ...) and a run whose ``on_tick`` cannot take a
+stretch's records gets none.
+
+The switch: ``SONARSERVO_STRETCH=0`` in the environment (or ``stretch=False``) runs the
+per-tick path, :func:`core.clock.run_lockstep`, unchanged.
+"""
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+import numpy as np
+
+from core.clock import run_lockstep as run_per_tick
+from core.link import make_safe
+
+#: the environment variable that turns stretches off ("0") for every run of the process
+STRETCH_ENV = "SONARSERVO_STRETCH"
+#: the longest stretch, ticks (its records' block; the run's block flush bounds it too)
+STRETCH_MAX = 500
+#: a stretch tick's record (:data:`RECORD_COLUMNS`): the run's per-tick floats but the setpoint's
+RECORD_COLUMNS = ("t", "x_est", "psi_est", "z_est", "ydot_est", "ydot_d_in_force",
+                  "X", "Y", "Z", "N") + tuple(f"state{i}" for i in range(12))
+RECORD_WIDTH = len(RECORD_COLUMNS)
+#: the sensors' rows one control period may write at most (sim.sensors' _ROW layout, 8 floats)
+ROWS_PER_TICK = 64
+ROW_WIDTH = 8
+
+
+def stretch_enabled(stretch: bool | None = None) -> bool:
+    """Whether a run uses stretches: ``stretch`` if given, else not when the environment's
+    :data:`STRETCH_ENV` is "0"."""
+    if stretch is not None:
+        return bool(stretch)
+    return os.environ.get(STRETCH_ENV, "1").strip() != "0"
+
+
+@dataclass
+class StretchStats:
+    """What a run's ticks did: how many ran in stretches, and why the others did not.
+
+    ``python`` counts the ticks run the per-tick way by the reason no stretch ran then
+    ("engine kit": the engine gave none, e.g. a mode that is no quiet one; "engine bound":
+    its next event is this tick, e.g. a health check; "sim kit", "sim bound" likewise; "run":
+    the run's schedule item or block flush is this tick). ``breaks`` counts the stretches'
+    ticks a kit gave back by its code ("sim -1", "engine 3", ...)."""
+
+    ticks: int = 0
+    stretched: int = 0
+    stretches: int = 0
+    python: dict = field(default_factory=dict)
+    breaks: dict = field(default_factory=dict)
+
+    def as_json(self) -> dict:
+        """The run's JSON ``stretch`` field (timing-like: not compared between the paths)."""
+        return {"share": self.stretched / self.ticks if self.ticks else 0.0,
+                "ticks": self.stretched, "stretches": self.stretches,
+                "python_ticks": dict(sorted(self.python.items())),
+                "breaks": dict(sorted(self.breaks.items()))}
+
+
+def _count(d: dict, key: str) -> None:
+    d[key] = d.get(key, 0) + 1
+
+
+class _Kits:
+    """The engine's and simulator's compiled kit calls (core.engine.stretch, sim.simulator),
+    looked up once a run; ``None`` where a kit module is missing (every tick per-tick)."""
+
+    def __init__(self, engine: Any, link: Any) -> None:
+        self.ok = False
+        sim = getattr(link, "sim", None)
+        if sim is None or not hasattr(engine, "stretch_kit") or not hasattr(sim, "stretch_kit"):
+            return
+        try:
+            from core.engine.stretch import quiet_tick_nb
+            from sim.simulator import send_tau_nb, sim_tick_nb
+        except ImportError:
+            return
+        self.sim = sim
+        self.quiet_tick_nb, self.sim_tick_nb, self.send_tau_nb = quiet_tick_nb, sim_tick_nb, send_tau_nb
+        self.ok = True
+
+
+def run_lockstep(engine: Any, simlink: Any, duration: float,
+                 on_tick: Callable[[Any], None] | None = None, stretch: bool | None = None,
+                 stats: StretchStats | None = None) -> int:
+    """Run ``duration`` seconds of simulated time in lockstep, in stretches where they are exact.
+
+    The same run as :func:`core.clock.run_lockstep` (its parameters and return), every result
+    to the bit. ``on_tick`` is called after each tick run the per-tick way; a stretch's ticks
+    are handed to ``on_tick.on_stretch(records)`` (:data:`RECORD_COLUMNS`, one row a tick) at
+    its end, and ``on_tick.stretch_room(engine)`` bounds a stretch (ticks it may run from
+    now: the run's events); an ``on_tick`` without both gets no stretch. ``stretch``: None =
+    :func:`stretch_enabled`'s answer. ``stats``: filled with the ticks' share in stretches
+    and the reasons of the others (:class:`StretchStats`).
+    """
+    kits = _Kits(engine, simlink) if stretch_enabled(stretch) else None
+    hooks_ok = on_tick is None or (hasattr(on_tick, "on_stretch") and hasattr(on_tick, "stretch_room"))
+    if kits is None or not kits.ok or not hooks_ok:
+        n = run_per_tick(engine, simlink, duration, on_tick)
+        if stats is not None:
+            stats.ticks += n
+            stats.python["no stretch"] = stats.python.get("no stretch", 0) + n
+        return n
+    if not (isinstance(duration, (int, float)) and duration >= 0):
+        raise ValueError(f"duration: {duration!r} must be a non-negative number of seconds")
+    period = engine.config.period_s
+    n = int(round(duration / period))
+    st = stats if stats is not None else StretchStats()
+    try:
+        _run(engine, simlink, kits, n, period, on_tick, st)
+    except BaseException:
+        make_safe(simlink)   # as the per-tick loop: no thrust command left in force
+        raise
+    return n
+
+
+def _run(engine: Any, link: Any, kits: _Kits, n: int, period: float,
+         on_tick: Any, st: StretchStats) -> None:
+    """The loop: stretches where the kits and the run allow, the per-tick path between."""
+    advance, tick = link.advance, engine.tick
+    sim = kits.sim
+    quiet_tick_nb, sim_tick_nb, send_tau_nb = kits.quiet_tick_nb, kits.sim_tick_nb, kits.send_tau_nb
+    room_of = on_tick.stretch_room if on_tick is not None else None
+    on_stretch = on_tick.on_stretch if on_tick is not None else None
+    state = sim.state_view
+    rows = np.empty((STRETCH_MAX * ROWS_PER_TICK, ROW_WIDTH))
+    recs = np.empty((STRETCH_MAX, RECORD_WIDTH))
+    times = np.empty(STRETCH_MAX)
+    tau = np.zeros(4)
+    rec = np.zeros(9)
+    python = st.python
+    k = 0
+
+    def per_tick(why: str) -> None:
+        advance(period)
+        tick()
+        if on_tick is not None:
+            on_tick(engine)
+        _count(python, why)
+
+    while k < n:
+        room = n - k
+        if room_of is not None:
+            room = min(room, int(room_of(engine)))
+        if room < 1:
+            per_tick("run")
+            k += 1
+            continue
+        ek = engine.stretch_kit()
+        if ek is None:
+            per_tick("engine kit")
+            k += 1
+            continue
+        sk = sim.stretch_kit()
+        if sk is None:
+            per_tick("sim kit")
+            k += 1
+            continue
+        t0 = engine.t
+        bound = min(room, STRETCH_MAX, int(engine.stretch_bound(t0)))
+        if bound < 1:
+            per_tick("engine bound")
+            k += 1
+            continue
+        bound = min(bound, int(sim.stretch_bound(period)))
+        if bound < 1:
+            per_tick("sim bound")
+            k += 1
+            continue
+        j = off = 0
+        code = 0
+        m = 0
+        while j < bound:
+            part = rows[off:off + ROWS_PER_TICK]
+            m = sim_tick_nb(sk, part)
+            if m < 0:
+                code = -1
+                break
+            t = link.now()
+            c = quiet_tick_nb(ek, part, m, t, tau, rec)
+            if c:
+                code = c
+                break
+            send_tau_nb(sk, tau)
+            r = recs[j]
+            r[0] = t
+            r[1:10] = rec
+            r[10:22] = state
+            times[j] = t
+            off += m
+            j += 1
+        if j:   # the stretch's quiet ticks: the link's, engine's and run's objects made
+            link.note_stretch(rows[:off], times[:j])
+            engine.end_stretch(j)
+            if on_stretch is not None:
+                on_stretch(recs[:j])
+            st.stretches += 1
+            st.stretched += j
+            k += j
+        if code < 0:        # the simulator's tick not done: the whole tick the per-tick way
+            _count(st.breaks, f"sim {code}")
+            per_tick("break")
+            k += 1
+        elif code > 0:      # the engine stopped at a stage: Python finishes its tick
+            _count(st.breaks, f"engine {code}")
+            part = rows[off:off + m]
+            link.hand_rows(part, m)
+            engine.finish_tick(code, part, m)
+            if on_tick is not None:
+                on_tick(engine)
+            _count(python, "break")
+            k += 1
+    st.ticks += n

@@ -1,0 +1,147 @@
+"""THE STRETCH (sim.stretch): a run's steady ticks run as compiled stretches give the per-tick
+path's results to the bit: every JSON field but the timing ones (and ``stretch``, which says
+how many ticks ran in stretches) and the series, element for element, and the modes.
+
+Each run is flown twice, ``stretch=False`` (core.clock.run_lockstep's per-tick path) and
+``stretch=True``: paper-calm and paper-waves (a current and waves) at fix and image fidelity, a
+run of the campaign's draw with a fault, a run to a wall's end with a schedule item, and the
+calibrate scenario's schedule of setpoint and gain changes.
+"""
+from __future__ import annotations
+
+import math
+import tomllib
+
+import numpy as np
+import pytest
+
+import sim.stretch as stretch_mod
+from sim.experiments import campaign
+from sim.experiments.run import run_scenario
+from sim.scenario import BUILTINS, load_scenario, parse_scenario
+
+#: the summary's fields that differ between the two paths: the timing ones and ``stretch``
+TIMING = {"wall_time_s", "realtime_factor", "cpu_time_s", "realtime_factor_cpu", "stretch"}
+
+
+def _same(a, b) -> bool:
+    """JSON-like values equal, NaN equal to NaN."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        return a.keys() == b.keys() and all(_same(a[k], b[k]) for k in a)
+    if isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)):
+        return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b))
+    if isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b):
+        return True
+    return type(a) is type(b) and a == b
+
+
+def fly_both(sc, seed=None, duration=None, fidelity="fix"):
+    """The run both ways; asserts they agree and returns the stretched run's summary."""
+    a = run_scenario(sc, seed, duration, keep_series=True, fidelity=fidelity, stretch=False)
+    b = run_scenario(sc, seed, duration, keep_series=True, fidelity=fidelity, stretch=True)
+    sa, sb = a["summary"], b["summary"]
+    differ = [k for k in sa.keys() | sb.keys() if k not in TIMING and not _same(sa.get(k), sb.get(k))]
+    assert not differ, f"fields differ with stretches: {differ}"
+    assert a["series"].shape == b["series"].shape
+    np.testing.assert_array_equal(a["series"], b["series"])    # NaN == NaN, else bit for bit
+    assert a["modes"] == b["modes"]
+    assert sa["stretch"]["share"] == 0.0 and sa["stretch"]["python_ticks"] == {"no stretch": sa["ticks"]}
+    st = sb["stretch"]
+    assert st["ticks"] + sum(st["python_ticks"].values()) == sb["ticks"]
+    return sb
+
+
+@pytest.mark.parametrize("fidelity", ["fix", "image"])
+def test_paper_calm_same_with_stretches(fidelity):
+    s = fly_both(load_scenario("paper-calm"), 3, 30.0, fidelity)
+    assert s["final_mode"] == "SERVOING"
+
+
+@pytest.mark.parametrize("fidelity", ["fix", "image"])
+def test_paper_waves_same_with_stretches(fidelity):
+    s = fly_both(load_scenario("paper-waves"), 1, 30.0, fidelity)
+    assert s["final_mode"] == "SERVOING"
+
+
+def _campaign_run_with(kind: str) -> str:
+    """The first run of the paper-waves campaign (seed 1) whose draw injects ``kind``."""
+    base = BUILTINS["paper-waves"]
+    for i in range(400):
+        text = campaign.run_text(base, "paper-waves", 1, i, 40.0, fault_probability=1.0,
+                                 sonar_loss_in_current=0.0)
+        faults = tomllib.loads(text).get("faults", [])
+        if faults and faults[-1]["kind"] == kind:
+            return text
+    raise AssertionError(f"no {kind} fault in 400 draws")
+
+
+@pytest.mark.parametrize("kind", ["thruster", "dvl_lock_loss"])
+def test_campaign_fault_run_same_with_stretches(kind):
+    text = _campaign_run_with(kind)
+    s = fly_both(parse_scenario(text, "run", "campaign run"))
+    assert s["faults"] is not None
+
+
+def test_wall_end_and_schedule_same_with_stretches():
+    """A faster wall-end (0.3 m/s along its 30 m wall): it reaches the end and holds there,
+    its schedule item (x_d 3.0 -> 2.5 m) applied on the way."""
+    text = (BUILTINS["wall-end"].replace("duration_s = 560.0", "duration_s = 80.0")
+            .replace("settle_s = 40.0", "settle_s = 10.0").replace("ydot_d = 0.05", "ydot_d = 0.3")
+            .replace("t_s = 200.0", "t_s = 15.0"))
+    s = fly_both(parse_scenario(text, "wall-end-fast", "test"), 1)
+    assert "WALL END" in [m[1] for m in s["mode_changes"]]
+
+
+def test_calibrate_schedule_same_with_stretches():
+    """The calibrate scenario's timed setpoint and gain changes, its first 60 s."""
+    sc = load_scenario("calibrate")
+    s = fly_both(sc, 1, 60.0)
+    assert s["ticks"] == 3000
+
+
+class _AlwaysBreaks:
+    """Kits that give every tick back (the contract's first case): the simulator's call
+    changes nothing and returns -1, so every tick runs the per-tick way."""
+
+    def __init__(self, engine, link):
+        self.ok, self.sim = True, link.sim
+        self.calls = 0
+        engine.stretch_kit = lambda: "EK"
+        engine.stretch_bound = lambda t: 10 ** 6
+        self.sim.stretch_kit = lambda: "SK"
+        self.sim.stretch_bound = lambda period: 10 ** 6
+
+        def sim_tick_nb(sk, rows):
+            self.calls += 1
+            return -1
+        self.sim_tick_nb = sim_tick_nb
+        self.quiet_tick_nb = self.send_tau_nb = None
+
+
+def test_kits_that_always_break_give_todays_run(monkeypatch):
+    made = []
+
+    def kits(engine, link):
+        made.append(_AlwaysBreaks(engine, link))
+        return made[-1]
+    a = run_scenario(load_scenario("paper-waves"), 2, 10.0, keep_series=True, fidelity="fix",
+                     stretch=False)
+    monkeypatch.setattr(stretch_mod, "_Kits", kits)
+    b = run_scenario(load_scenario("paper-waves"), 2, 10.0, keep_series=True, fidelity="fix",
+                     stretch=True)
+    sa, sb = a["summary"], b["summary"]
+    assert [k for k in sa if k not in TIMING and not _same(sa[k], sb[k])] == []
+    np.testing.assert_array_equal(a["series"], b["series"])
+    st = sb["stretch"]
+    # every tick but those the run kept (its block flushes) was offered and given back
+    assert st["share"] == 0.0 and st["breaks"]["sim -1"] == made[0].calls > 400
+    assert st["python_ticks"]["break"] + st["python_ticks"].get("run", 0) == 500
+
+
+def test_switch_off_by_environment(monkeypatch):
+    monkeypatch.setenv(stretch_mod.STRETCH_ENV, "0")
+    assert not stretch_mod.stretch_enabled()
+    assert stretch_mod.stretch_enabled(True)
+    monkeypatch.setenv(stretch_mod.STRETCH_ENV, "1")
+    assert stretch_mod.stretch_enabled()
+    assert not stretch_mod.stretch_enabled(False)
