@@ -67,7 +67,7 @@ def _campaign_run_with(kind: str) -> str:
     """The first run of the paper-waves campaign (seed 1) whose draw injects ``kind``."""
     base = BUILTINS["paper-waves"]
     for i in range(400):
-        text = campaign.run_text(base, "paper-waves", 1, i, 40.0, fault_probability=1.0,
+        text = campaign.run_text(base, "paper-waves", 1, i, 80.0, fault_probability=1.0,
                                  sonar_loss_in_current=0.0)
         faults = tomllib.loads(text).get("faults", [])
         if faults and faults[-1]["kind"] == kind:
@@ -145,3 +145,53 @@ def test_switch_off_by_environment(monkeypatch):
     monkeypatch.setenv(stretch_mod.STRETCH_ENV, "1")
     assert stretch_mod.stretch_enabled()
     assert not stretch_mod.stretch_enabled(False)
+
+
+class _PythonKits:
+    """Kits whose calls are the per-tick path itself (``link.advance`` as the simulator's
+    call, ``engine.tick`` as the engine's, giving back every tick that changed the mode, took
+    a frame or saturated an axis): the driver's and the run's side of a stretch (its bounds,
+    its records taken by ``on_stretch``, the block flushed where a stretch ends one) tested
+    apart from the compiled kits."""
+
+    def __init__(self, engine, link):
+        self.ok, self.sim = True, link.sim
+        period = engine.config.period_s
+        engine.stretch_kit = lambda: "EK"
+        engine.stretch_bound = lambda t: 37          # (not a divisor of the block's 500)
+        engine.end_stretch = lambda n: None
+        engine.finish_tick = lambda code, rows, m: None
+        self.sim.stretch_kit = lambda: "SK"
+        self.sim.stretch_bound = lambda p: 10 ** 6
+        link.note_stretch = lambda rows, times: None
+        link.hand_rows = lambda rows, m: None
+
+        def sim_tick_nb(sk, rows):
+            link.advance(period)
+            return 0
+
+        def quiet_tick_nb(ek, rows, m, t, tau, rec):
+            was = (engine.mode, engine.fixes_accepted, engine.frame_id)
+            engine.tick()
+            if (engine.mode, engine.fixes_accepted, engine.frame_id) != was or engine.saturated.any():
+                return 9
+            est, yd = engine.estimate, engine.ydot_d_in_force
+            rec[:] = (est.x, est.psi, est.z, est.ydot, math.nan if yd is None else yd, *engine.tau)
+            return 0
+        self.sim_tick_nb, self.quiet_tick_nb = sim_tick_nb, quiet_tick_nb
+        self.send_tau_nb = lambda sk, tau: None
+
+
+@pytest.mark.parametrize("name, seed, duration", [("paper-waves", 1, 30.0), ("calibrate", 1, 60.0)])
+def test_stretch_records_taken_as_each_tick(monkeypatch, name, seed, duration):
+    sc = load_scenario(name)
+    a = run_scenario(sc, seed, duration, keep_series=True, fidelity="fix", stretch=False)
+    monkeypatch.setattr(stretch_mod, "_Kits", _PythonKits)
+    b = run_scenario(sc, seed, duration, keep_series=True, fidelity="fix", stretch=True)
+    sa, sb = a["summary"], b["summary"]
+    assert [k for k in sa if k not in TIMING and not _same(sa[k], sb[k])] == []
+    np.testing.assert_array_equal(a["series"], b["series"])
+    assert a["modes"] == b["modes"]
+    st = sb["stretch"]
+    assert st["share"] > 0.8 and st["stretches"] >= sb["ticks"] // 37
+    assert st["ticks"] + sum(st["python_ticks"].values()) == sb["ticks"]

@@ -436,8 +436,8 @@ def _run(scenario: Any, seed: int | None, duration: float | None, record: str | 
         """The ticks from now a stretch may run before one of the run's own events (the
         schedule's next item, the block's flush, the series' end, a fault's next change or the
         injector's next command) or 0: each of them the per-tick way (:mod:`sim.stretch`)."""
-        if rec is not None or ident_ticks is not None or k >= n:
-            return 0
+        if rec is not None or ident_ticks is not None or k >= n or eng.mode != mode_seen:
+            return 0    # (the mode not yet the run's: its first tick)
         room = min(n - k, block_ticks - (k - cur[3]))   # its last tick flushes the block
         t = eng.t
         if sched:   # the item's tick (the first at t_s or after) and those after it: per-tick
@@ -457,10 +457,6 @@ def _run(scenario: Any, seed: int | None, duration: float | None, record: str | 
         :func:`stretch_room` bound it so), so nothing else of ``on_tick`` happens in it."""
         nonlocal k, sp_seen, x_d, psi_d_deg, z_d, ydot_d
         m = recs.shape[0]
-        mode = engine.mode
-        if mode != mode_seen or engine.fixes_accepted != fixes_seen or engine.frame_id != frames_seen:
-            raise RuntimeError(f"a stretch of {m} ticks to {engine.t:.3f} s changed the mode or "
-                               f"took a frame (the stretch's contract: sim.stretch)")
         sp = engine.follower.setpoint
         if sp is not sp_seen:
             sp_seen, x_d, psi_d_deg, z_d, ydot_d = sp, sp.x_d, sp.psi_d_deg, sp.z_d, sp.ydot_d
@@ -478,7 +474,7 @@ def _run(scenario: Any, seed: int | None, duration: float | None, record: str | 
         A[:, 10:14] = recs[:, 6:10]          # tau
         A[:, 14:] = recs[:, 10:22]           # the state (eta, nu)
         put(A.ravel().tolist())
-        modes.extend([mode] * m)
+        modes.extend([mode_seen] * m)   # (the mode of the tick before, as each of its ticks')
         k += m
         if k - cur[3] == block_ticks and k <= n:
             flush_rows()
