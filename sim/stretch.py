@@ -90,27 +90,109 @@ class StretchStats:
                 "breaks": dict(sorted(self.breaks.items()))}
 
 
-def _count(d: dict, key: str) -> None:
-    d[key] = d.get(key, 0) + 1
-
-
 class _Kits:
-    """The engine's and simulator's compiled kit calls (core.engine.stretch, sim.simulator),
-    looked up once a run; ``None`` where a kit module is missing (every tick per-tick)."""
+    """The engine's and simulator's kit calls (:mod:`core.engine.stretch`,
+    :mod:`sim.simulator`), looked up once a run: ``ok`` False where a kit is missing (every
+    tick per tick). ``loop`` is :func:`stretch_loop_nb`, the stretch's ticks in one compiled
+    call; kits of Python functions (tests) leave it None and go through :func:`_python_loop`."""
 
     def __init__(self, engine: Any, link: Any) -> None:
         self.ok = False
-        sim = getattr(link, "sim", None)
-        if sim is None or not hasattr(engine, "stretch_kit") or not hasattr(sim, "stretch_kit"):
+        self.loop = None
+        if not hasattr(engine, "stretch_kit") or not hasattr(link, "stretch_kit"):
             return
         try:
             from core.engine.stretch import quiet_tick_nb
-            from sim.simulator import send_tau_nb, sim_tick_nb
+            from sim.simulator import kit_time_nb, send_tau_nb, sim_tick_nb
         except ImportError:
             return
-        self.sim = sim
         self.quiet_tick_nb, self.sim_tick_nb, self.send_tau_nb = quiet_tick_nb, sim_tick_nb, send_tau_nb
+        self.kit_time_nb = kit_time_nb
+        self.loop = _compiled_loop()
         self.ok = True
+
+
+#: the outcome of a stretch's loop (``out``, int64): the ticks done, the code that broke it (0:
+#: none, the bound reached; < 0 the simulator's; > 0 the engine's; :data:`SEND_BROKE`: the
+#: command's), the broken tick's rows
+OUT_TICKS, OUT_CODE, OUT_ROWS = range(3)
+#: the code of a command the simulator's ``send_tau_nb`` did not take (its tick is done: its
+#: command goes through ``SimLink.send_tau``)
+SEND_BROKE = 1 << 20
+
+_LOOP = None
+
+
+def _compiled_loop():
+    """:func:`stretch_loop_nb` compiled (made at the first run with both kits: numba's
+    cache, tests/warm_numba.py)."""
+    global _LOOP
+    if _LOOP is None:
+        from numba import njit
+
+        from core.engine.stretch import quiet_tick_nb
+        from sim.simulator import kit_time_nb, send_tau_nb, sim_tick_nb
+
+        @njit(cache=True)
+        def stretch_loop_nb(sk, ek, rows, bound, tau, rec, recs, out):  # pragma: no cover - compiled
+            """A stretch's ticks, at most ``bound``: per tick the simulator's period
+            (``sim_tick_nb``), the engine's quiet tick from its rows (``quiet_tick_nb``) and its
+            command (``send_tau_nb``), and the run's record of the tick into ``recs[j]``
+            (:data:`RECORD_COLUMNS`: t, the estimate's x psi z ydot, the along-wall speed in
+            force, tau, then the simulator's state eta, nu: ``buf[0:12]``). Stops at the first
+            code (``out``: :data:`OUT_TICKS` ...)."""
+            buf = sk.buf
+            for j in range(bound):
+                m = sim_tick_nb(sk, rows)
+                if m < 0:
+                    out[0], out[1], out[2] = j, m, 0
+                    return
+                t = kit_time_nb(sk)
+                c = quiet_tick_nb(ek, rows, m, t, tau, rec)
+                if c != 0:
+                    out[0], out[1], out[2] = j, c, m
+                    return
+                s = send_tau_nb(sk, tau)
+                r = recs[j]
+                r[0] = t
+                for i in range(9):
+                    r[1 + i] = rec[i]
+                for i in range(12):
+                    r[10 + i] = buf[i]
+                if s != 0:
+                    out[0], out[1], out[2] = j + 1, SEND_BROKE, 0
+                    return
+            out[0], out[1], out[2] = bound, 0, 0
+
+        _LOOP = stretch_loop_nb
+    return _LOOP
+
+
+def _python_loop(kits: _Kits, sk: Any, ek: Any, rows: np.ndarray, bound: int, tau: np.ndarray,
+                 rec: np.ndarray, recs: np.ndarray, out: np.ndarray, state: np.ndarray) -> None:
+    """:func:`stretch_loop_nb`'s loop in Python over the kits' calls (a kit of Python
+    functions: tests/test_stretch_run.py)."""
+    sim_tick_nb, quiet_tick_nb, send_tau_nb, now = (kits.sim_tick_nb, kits.quiet_tick_nb,
+                                                    kits.send_tau_nb, kits.kit_time_nb)
+    for j in range(bound):
+        m = sim_tick_nb(sk, rows)
+        if m < 0:
+            out[:] = (j, m, 0)
+            return
+        t = now(sk)
+        c = quiet_tick_nb(ek, rows, m, t, tau, rec)
+        if c:
+            out[:] = (j, c, m)
+            return
+        s = send_tau_nb(sk, tau)
+        r = recs[j]
+        r[0] = t
+        r[1:10] = rec
+        r[10:22] = state
+        if s:
+            out[:] = (j + 1, SEND_BROKE, 0)
+            return
+    out[:] = (bound, 0, 0)
 
 
 def run_lockstep(engine: Any, simlink: Any, duration: float,
@@ -151,17 +233,16 @@ def _run(engine: Any, link: Any, kits: _Kits, n: int, period: float,
          on_tick: Any, st: StretchStats) -> None:
     """The loop: stretches where the kits and the run allow, the per-tick path between."""
     advance, tick = link.advance, engine.tick
-    sim = kits.sim
-    quiet_tick_nb, sim_tick_nb, send_tau_nb = kits.quiet_tick_nb, kits.sim_tick_nb, kits.send_tau_nb
+    loop = kits.loop
     room_of = on_tick.stretch_room if on_tick is not None else None
     on_stretch = on_tick.on_stretch if on_tick is not None else None
-    state = sim.state_view
-    rows = np.empty((STRETCH_MAX * ROWS_PER_TICK, ROW_WIDTH))
+    state = link.sim.state_view
+    rows = np.empty((ROWS_PER_TICK, ROW_WIDTH))
     recs = np.empty((STRETCH_MAX, RECORD_WIDTH))
-    times = np.empty(STRETCH_MAX)
+    out = np.zeros(3, dtype=np.int64)
     tau = np.zeros(4)
     rec = np.zeros(9)
-    python = st.python
+    python, breaks = st.python, st.breaks
     k = 0
 
     def per_tick(why: str) -> None:
@@ -169,7 +250,7 @@ def _run(engine: Any, link: Any, kits: _Kits, n: int, period: float,
         tick()
         if on_tick is not None:
             on_tick(engine)
-        _count(python, why)
+        python[why] = python.get(why, 0) + 1
 
     while k < n:
         room = n - k
@@ -179,68 +260,55 @@ def _run(engine: Any, link: Any, kits: _Kits, n: int, period: float,
             per_tick("run")
             k += 1
             continue
+        bound = min(room, STRETCH_MAX, int(engine.stretch_bound(engine.t)))
+        if bound < 1:
+            per_tick("engine bound")
+            k += 1
+            continue
+        bound = min(bound, int(link.stretch_bound(period)))
+        if bound < 1:
+            per_tick("sim bound")
+            k += 1
+            continue
         ek = engine.stretch_kit()
         if ek is None:
             per_tick("engine kit")
             k += 1
             continue
-        sk = sim.stretch_kit()
+        sk = link.stretch_kit(period, bound)
         if sk is None:
             per_tick("sim kit")
             k += 1
             continue
-        t0 = engine.t
-        bound = min(room, STRETCH_MAX, int(engine.stretch_bound(t0)))
-        if bound < 1:
-            per_tick("engine bound")
-            k += 1
-            continue
-        bound = min(bound, int(sim.stretch_bound(period)))
-        if bound < 1:
-            per_tick("sim bound")
-            k += 1
-            continue
-        j = off = 0
-        code = 0
-        m = 0
-        while j < bound:
-            part = rows[off:off + ROWS_PER_TICK]
-            m = sim_tick_nb(sk, part)
-            if m < 0:
-                code = -1
-                break
-            t = link.now()
-            c = quiet_tick_nb(ek, part, m, t, tau, rec)
-            if c:
-                code = c
-                break
-            send_tau_nb(sk, tau)
-            r = recs[j]
-            r[0] = t
-            r[1:10] = rec
-            r[10:22] = state
-            times[j] = t
-            off += m
-            j += 1
-        if j:   # the stretch's quiet ticks: the link's, engine's and run's objects made
-            link.note_stretch(rows[:off], times[:j])
-            engine.end_stretch(j)
+        if loop is not None:
+            loop(sk, ek, rows, bound, tau, rec, recs, out)
+        else:
+            _python_loop(kits, sk, ek, rows, bound, tau, rec, recs, out, state)
+        j, code, m = out.tolist()
+        link.note_stretch(sk)         # the simulator's Python state and the link's health
+        if j:                         # the quiet ticks' objects: the engine's and the run's
+            engine.end_stretch()
             if on_stretch is not None:
                 on_stretch(recs[:j])
             st.stretches += 1
             st.stretched += j
             k += j
-        if code < 0:        # the simulator's tick not done: the whole tick the per-tick way
-            _count(st.breaks, f"sim {code}")
+        if code == 0:
+            continue
+        key = f"sim {code}" if code < 0 else ("send" if code == SEND_BROKE else f"engine {code}")
+        breaks[key] = breaks.get(key, 0) + 1
+        if code < 0:                  # the simulator's period not done: the tick per tick
             per_tick("break")
             k += 1
-        elif code > 0:      # the engine stopped at a stage: Python finishes its tick
-            _count(st.breaks, f"engine {code}")
-            part = rows[off:off + m]
-            link.hand_rows(part, m)
-            engine.finish_tick(code, part, m)
+        elif code == SEND_BROKE:      # the tick done but its command: the link's Python
+            try:
+                link.send_tau(engine.tau)
+            except Exception as exc:  # (as Engine.tick's send)
+                engine._link_error(f"send_tau failed: {exc}")
+        else:                         # the engine stopped at a stage: Python finishes the tick
+            engine.finish_tick(code, rows, m)
             if on_tick is not None:
                 on_tick(engine)
-            _count(python, "break")
+            python["break"] = python.get("break", 0) + 1
             k += 1
     st.ticks += n

@@ -104,12 +104,14 @@ class _AlwaysBreaks:
     changes nothing and returns -1, so every tick runs the per-tick way."""
 
     def __init__(self, engine, link):
-        self.ok, self.sim = True, link.sim
+        self.ok, self.loop = True, None
         self.calls = 0
         engine.stretch_kit = lambda: "EK"
         engine.stretch_bound = lambda t: 10 ** 6
-        self.sim.stretch_kit = lambda: "SK"
-        self.sim.stretch_bound = lambda period: 10 ** 6
+        link.stretch_kit = lambda period, periods: "SK"
+        link.stretch_bound = lambda period: 10 ** 6
+        link.note_stretch = lambda sk: None
+        self.kit_time_nb = lambda sk: link.now()
 
         def sim_tick_nb(sk, rows):
             self.calls += 1
@@ -155,16 +157,16 @@ class _PythonKits:
     apart from the compiled kits."""
 
     def __init__(self, engine, link):
-        self.ok, self.sim = True, link.sim
+        self.ok, self.loop = True, None
         period = engine.config.period_s
         engine.stretch_kit = lambda: "EK"
         engine.stretch_bound = lambda t: 37          # (not a divisor of the block's 500)
-        engine.end_stretch = lambda n: None
+        engine.end_stretch = lambda: None
         engine.finish_tick = lambda code, rows, m: None
-        self.sim.stretch_kit = lambda: "SK"
-        self.sim.stretch_bound = lambda p: 10 ** 6
-        link.note_stretch = lambda rows, times: None
-        link.hand_rows = lambda rows, m: None
+        link.stretch_kit = lambda period, periods: "SK"
+        link.stretch_bound = lambda p: 10 ** 6
+        link.note_stretch = lambda sk: None
+        self.kit_time_nb = lambda sk: link.now()
 
         def sim_tick_nb(sk, rows):
             link.advance(period)
