@@ -24,10 +24,13 @@ the timing ones and every series value are then those of the per-tick path
 (tests/test_stretch_run.py runs both).
 
 A stretch's length is bounded before it starts, in Python, by the events known ahead: the
-engine's (``Engine.stretch_bound``: the health check, the calm's ``until``), the simulator's
-(``Simulator.stretch_bound``: the next sonar capture or delivery, a fault's next change) and
-the run's (``on_tick.stretch_room``: the schedule's next item, the block flush, the series'
-end); and by the run's end. A stretch is used only where it is exact: the kits say None (a
+simulator's (``SimLink.stretch_bound``: the next sonar capture or delivery, a fault's next
+change), the run's (``on_tick.stretch_room``: the schedule's next item, the block flush, the
+series' end) and the run's end. The engine's events known ahead (``Engine.stretch_bound``: the
+health check at 4 Hz, the calm's ``until``) do not bound it: its compiled tick checks them
+itself and breaks there at its ladder's stage (``BREAK_CALM``), so that tick's intake and
+estimate are done compiled and ``Engine.finish_tick`` does only the ladder on: cheaper than a
+whole per-tick tick (paper-calm at fix fidelity: 0.289 against 0.316 s CPU for 60 s). A stretch is used only where it is exact: the kits say None (a
 recorder, an ident, an open tuning segment, ...) and a run whose ``on_tick`` cannot take a
 stretch's records gets none.
 
@@ -260,12 +263,7 @@ def _run(engine: Any, link: Any, kits: _Kits, n: int, period: float,
             per_tick("run")
             k += 1
             continue
-        bound = min(room, STRETCH_MAX, int(engine.stretch_bound(engine.t)))
-        if bound < 1:
-            per_tick("engine bound")
-            k += 1
-            continue
-        bound = min(bound, int(link.stretch_bound(period)))
+        bound = min(room, STRETCH_MAX, int(link.stretch_bound(period)))
         if bound < 1:
             per_tick("sim bound")
             k += 1

@@ -107,7 +107,6 @@ class _AlwaysBreaks:
         self.ok, self.loop = True, None
         self.calls = 0
         engine.stretch_kit = lambda: "EK"
-        engine.stretch_bound = lambda t: 10 ** 6
         link.stretch_kit = lambda period, periods: "SK"
         link.stretch_bound = lambda period: 10 ** 6
         link.note_stretch = lambda sk: None
@@ -160,11 +159,10 @@ class _PythonKits:
         self.ok, self.loop = True, None
         period = engine.config.period_s
         engine.stretch_kit = lambda: "EK"
-        engine.stretch_bound = lambda t: 37          # (not a divisor of the block's 500)
         engine.end_stretch = lambda: None
         engine.finish_tick = lambda code, rows, m: None
         link.stretch_kit = lambda period, periods: "SK"
-        link.stretch_bound = lambda p: 10 ** 6
+        link.stretch_bound = lambda p: 37            # (not a divisor of the block's 500)
         link.note_stretch = lambda sk: None
         self.kit_time_nb = lambda sk: link.now()
 
