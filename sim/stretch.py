@@ -74,10 +74,14 @@ class StretchStats:
     """What a run's ticks did: how many ran in stretches, and why the others did not.
 
     ``python`` counts the ticks run the per-tick way by the reason no stretch ran then
-    ("engine kit": the engine gave none, e.g. a mode that is no quiet one; "engine bound":
-    its next event is this tick, e.g. a health check; "sim kit", "sim bound" likewise; "run":
-    the run's schedule item or block flush is this tick). ``breaks`` counts the stretches'
-    ticks a kit gave back by its code ("sim -1", "engine 3", ...)."""
+    ("engine kit": the engine gave none, e.g. a mode that is no quiet one or its first tick
+    after a frame; "sim bound": the simulator's next event is this tick, a sonar capture or
+    delivery; "sim kit": the simulator gave none; "run": the run's schedule item, block flush
+    or first tick is this tick; "fault": a fault is on or its re-arm window open; "break": a
+    stretch's tick a kit gave back, finished in Python). ``breaks`` counts those by the kit's
+    code ("engine 3": core.engine.stretch.BREAK_CALM, the health check or a watch; "engine 5":
+    BREAK_LAW, a saturated axis; "sim -1": sim.simulator.SIM_SONAR ...; "send": the command
+    the simulator's send_tau_nb refused)."""
 
     ticks: int = 0
     stretched: int = 0
@@ -260,7 +264,7 @@ def _run(engine: Any, link: Any, kits: _Kits, n: int, period: float,
         if room_of is not None:
             room = min(room, int(room_of(engine)))
         if room < 1:
-            per_tick("run")
+            per_tick("run" if room == 0 else "fault")
             k += 1
             continue
         bound = min(room, STRETCH_MAX, int(link.stretch_bound(period)))

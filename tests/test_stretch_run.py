@@ -35,8 +35,9 @@ def _same(a, b) -> bool:
     return type(a) is type(b) and a == b
 
 
-def fly_both(sc, seed=None, duration=None, fidelity="fix"):
-    """The run both ways; asserts they agree and returns the stretched run's summary."""
+def fly_both(sc, seed=None, duration=None, fidelity="fix", min_share=0.7):
+    """The run both ways; asserts they agree, and that at least ``min_share`` of the
+    stretched run's ticks ran in stretches; returns the stretched run's summary."""
     a = run_scenario(sc, seed, duration, keep_series=True, fidelity=fidelity, stretch=False)
     b = run_scenario(sc, seed, duration, keep_series=True, fidelity=fidelity, stretch=True)
     sa, sb = a["summary"], b["summary"]
@@ -48,6 +49,7 @@ def fly_both(sc, seed=None, duration=None, fidelity="fix"):
     assert sa["stretch"]["share"] == 0.0 and sa["stretch"]["python_ticks"] == {"no stretch": sa["ticks"]}
     st = sb["stretch"]
     assert st["ticks"] + sum(st["python_ticks"].values()) == sb["ticks"]
+    assert st["share"] >= min_share, st
     return sb
 
 
@@ -78,8 +80,9 @@ def _campaign_run_with(kind: str) -> str:
 @pytest.mark.parametrize("kind", ["thruster", "dvl_lock_loss"])
 def test_campaign_fault_run_same_with_stretches(kind):
     text = _campaign_run_with(kind)
-    s = fly_both(parse_scenario(text, "run", "campaign run"))
+    s = fly_both(parse_scenario(text, "run", "campaign run"), min_share=0.5)
     assert s["faults"] is not None
+    assert s["stretch"]["python_ticks"]["fault"] >= 0.5 * 50    # (the fault's window: per tick)
 
 
 def test_wall_end_and_schedule_same_with_stretches():
@@ -88,8 +91,9 @@ def test_wall_end_and_schedule_same_with_stretches():
     text = (BUILTINS["wall-end"].replace("duration_s = 560.0", "duration_s = 80.0")
             .replace("settle_s = 40.0", "settle_s = 10.0").replace("ydot_d = 0.05", "ydot_d = 0.3")
             .replace("t_s = 200.0", "t_s = 15.0"))
-    s = fly_both(parse_scenario(text, "wall-end-fast", "test"), 1)
+    s = fly_both(parse_scenario(text, "wall-end-fast", "test"), 1, min_share=0.5)
     assert "WALL END" in [m[1] for m in s["mode_changes"]]
+    assert s["stretch"]["python_ticks"]["run"] >= 2    # (its first tick, its schedule item's)
 
 
 def test_calibrate_schedule_same_with_stretches():

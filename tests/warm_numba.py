@@ -65,6 +65,8 @@ def warm_stretch() -> None:
         got = rows_of_samples(link.poll(), rows)
         if got is not None:   # (a tick with a detection: dropped, this is only the warm-up)
             eng.quiet_tick(*got)
+    from sim.stretch import run_lockstep as run_stretched   # the driver's compiled loop too
+    run_stretched(eng, link, 2.0, stretch=True)
 
 
 def main() -> None:

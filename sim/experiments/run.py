@@ -435,18 +435,22 @@ def _run(scenario: Any, seed: int | None, duration: float | None, record: str | 
     def stretch_room(eng: Any) -> int:
         """The ticks from now a stretch may run before one of the run's own events (the
         schedule's next item, the block's flush, the series' end, a fault's next change or the
-        injector's next command) or 0: each of them the per-tick way (:mod:`sim.stretch`)."""
+        injector's next command) or 0: each of them the per-tick way (:mod:`sim.stretch`);
+        -1 while a fault is on (or its injector's next action is this tick)."""
         if rec is not None or ident_ticks is not None or k >= n or eng.mode != mode_seen:
             return 0    # (the mode not yet the run's: its first tick)
         room = min(n - k, block_ticks - (k - cur[3]))   # its last tick flushes the block
         t = eng.t
         if sched:   # the item's tick (the first at t_s or after) and those after it: per-tick
-            room = min(room, int((sched[0].t_s - t) / period) - 1)
+            room = min(room, max(0, int((sched[0].t_s - t) / period) - 1))
         if injector is not None:
             quiet_until = getattr(injector, "quiet_until", None)
             if quiet_until is None:
-                return 0
-            room = min(room, int(min(max((quiet_until(t) - t) / period, 0.0), 1e9)) - 1)
+                return -1
+            ahead = int(min(max((quiet_until(t) - t) / period, 0.0), 1e9)) - 1
+            if ahead < 1:
+                return -1       # (a fault on, or its re-arm window: sim.stretch counts "fault")
+            room = min(room, ahead)
         return room
 
     def on_stretch(recs: np.ndarray) -> None:
