@@ -44,6 +44,7 @@ from dataclasses import dataclass, field
 from typing import Any, Callable
 
 import numpy as np
+from numba import njit
 
 from core.clock import run_lockstep as run_per_tick
 from core.link import make_safe
@@ -52,9 +53,11 @@ from core.link import make_safe
 STRETCH_ENV = "SONARSERVO_STRETCH"
 #: the longest stretch, ticks (its records' block; the run's block flush bounds it too)
 STRETCH_MAX = 500
-#: a stretch tick's record (:data:`RECORD_COLUMNS`): the run's per-tick floats but the setpoint's
-RECORD_COLUMNS = ("t", "x_est", "psi_est", "z_est", "ydot_est", "ydot_d_in_force",
-                  "X", "Y", "Z", "N") + tuple(f"state{i}" for i in range(12))
+#: a stretch tick's record: the floats the run's ``on_tick`` puts a tick (sim.experiments.run:
+#: the engine's values in its ENGINE_COLUMNS' order, then the simulator's state eta, nu), the
+#: setpoint's four the run's (``on_tick.stretch_room(engine, sp)`` writes them)
+RECORD_COLUMNS = ("t", "x_est", "x_d", "psi_est", "psi_d_deg", "z_est", "z_d", "ydot_est",
+                  "ydot_d", "ydot_d_in_force", "X", "Y", "Z", "N") + tuple(f"state{i}" for i in range(12))
 RECORD_WIDTH = len(RECORD_COLUMNS)
 #: the sensors' rows one control period may write at most (sim.sensors' _ROW layout, 8 floats)
 ROWS_PER_TICK = 64
@@ -130,24 +133,46 @@ SEND_BROKE = 1 << 20
 _LOOP = None
 
 
+@njit(cache=True)
+def _record(r, t, rec, sp, state):  # pragma: no cover - compiled
+    """A stretch tick's record ``r`` (:data:`RECORD_COLUMNS`) from its time ``t``, the engine's
+    ``rec`` (core.engine.stretch.quiet_tick_nb's rec_out: x, psi, z, ydot, the along-wall
+    speed in force (NaN: None), tau (4)), the setpoint's ``sp`` (x_d, psi_d_deg, z_d, ydot_d)
+    and the simulator's ``state`` (its first 12: eta, nu)."""
+    r[0] = t
+    r[1] = rec[0]
+    r[2] = sp[0]
+    r[3] = rec[1]
+    r[4] = sp[1]
+    r[5] = rec[2]
+    r[6] = sp[2]
+    r[7] = rec[3]
+    r[8] = sp[3]
+    yd = rec[4]
+    r[9] = sp[3] if yd != yd else yd
+    for i in range(4):
+        r[10 + i] = rec[5 + i]
+    for i in range(12):
+        r[14 + i] = state[i]
+
+
 def _compiled_loop():
     """:func:`stretch_loop_nb` compiled (made at the first run with both kits: numba's
     cache, tests/warm_numba.py)."""
     global _LOOP
     if _LOOP is None:
-        from numba import njit
-
         from core.engine.stretch import quiet_tick_nb
         from sim.simulator import kit_time_nb, send_tau_nb, sim_tick_nb
 
         @njit(cache=True)
-        def stretch_loop_nb(sk, ek, rows, bound, tau, rec, recs, out):  # pragma: no cover - compiled
+        def stretch_loop_nb(sk, ek, rows, bound, tau, rec, sp, recs, out):  # pragma: no cover - compiled
             """A stretch's ticks, at most ``bound``: per tick the simulator's period
             (``sim_tick_nb``), the engine's quiet tick from its rows (``quiet_tick_nb``) and its
             command (``send_tau_nb``), and the run's record of the tick into ``recs[j]``
-            (:data:`RECORD_COLUMNS`: t, the estimate's x psi z ydot, the along-wall speed in
-            force, tau, then the simulator's state eta, nu: ``buf[0:12]``). Stops at the first
-            code (``out``: :data:`OUT_TICKS` ...)."""
+            (:data:`RECORD_COLUMNS`: t, the estimate's x psi z ydot and the setpoint ``sp``'s
+            x_d psi_d_deg z_d ydot_d in turn, the along-wall speed in force (``ydot_d`` for
+            NaN, the engine's None), tau, then the simulator's state eta, nu: ``buf[0:12]``).
+            Stops at the first code (``out``: :data:`OUT_TICKS` ...)."""
             buf = sk.buf
             for j in range(bound):
                 m = sim_tick_nb(sk, rows)
@@ -160,12 +185,7 @@ def _compiled_loop():
                     out[0], out[1], out[2] = j, c, m
                     return
                 s = send_tau_nb(sk, tau)
-                r = recs[j]
-                r[0] = t
-                for i in range(9):
-                    r[1 + i] = rec[i]
-                for i in range(12):
-                    r[10 + i] = buf[i]
+                _record(recs[j], t, rec, sp, buf)
                 if s != 0:
                     out[0], out[1], out[2] = j + 1, SEND_BROKE, 0
                     return
@@ -176,11 +196,13 @@ def _compiled_loop():
 
 
 def _python_loop(kits: _Kits, sk: Any, ek: Any, rows: np.ndarray, bound: int, tau: np.ndarray,
-                 rec: np.ndarray, recs: np.ndarray, out: np.ndarray, state: np.ndarray) -> None:
+                 rec: np.ndarray, sp: np.ndarray, recs: np.ndarray, out: np.ndarray,
+                 state: np.ndarray) -> None:
     """:func:`stretch_loop_nb`'s loop in Python over the kits' calls (a kit of Python
     functions: tests/test_stretch_run.py)."""
     sim_tick_nb, quiet_tick_nb, send_tau_nb, now = (kits.sim_tick_nb, kits.quiet_tick_nb,
                                                     kits.send_tau_nb, kits.kit_time_nb)
+    record = _record.py_func
     for j in range(bound):
         m = sim_tick_nb(sk, rows)
         if m < 0:
@@ -192,10 +214,7 @@ def _python_loop(kits: _Kits, sk: Any, ek: Any, rows: np.ndarray, bound: int, ta
             out[:] = (j, c, m)
             return
         s = send_tau_nb(sk, tau)
-        r = recs[j]
-        r[0] = t
-        r[1:10] = rec
-        r[10:22] = state
+        record(recs[j], t, rec, sp, state)
         if s:
             out[:] = (j + 1, SEND_BROKE, 0)
             return
@@ -210,8 +229,9 @@ def run_lockstep(engine: Any, simlink: Any, duration: float,
     The same run as :func:`core.clock.run_lockstep` (its parameters and return), every result
     to the bit. ``on_tick`` is called after each tick run the per-tick way; a stretch's ticks
     are handed to ``on_tick.on_stretch(records)`` (:data:`RECORD_COLUMNS`, one row a tick) at
-    its end, and ``on_tick.stretch_room(engine)`` bounds a stretch (ticks it may run from
-    now: the run's events); an ``on_tick`` without both gets no stretch. ``stretch``: None =
+    its end, and ``on_tick.stretch_room(engine, sp)`` bounds a stretch (ticks it may run from
+    now: the run's events; it writes the setpoint's four floats of the records into ``sp``);
+    an ``on_tick`` without both gets no stretch. ``stretch``: None =
     :func:`stretch_enabled`'s answer. ``stats``: filled with the ticks' share in stretches
     and the reasons of the others (:class:`StretchStats`).
     """
@@ -249,6 +269,7 @@ def _run(engine: Any, link: Any, kits: _Kits, n: int, period: float,
     out = np.zeros(3, dtype=np.int64)
     tau = np.zeros(4)
     rec = np.zeros(9)
+    sp = np.full(4, np.nan)
     python, breaks = st.python, st.breaks
     k = 0
 
@@ -262,7 +283,7 @@ def _run(engine: Any, link: Any, kits: _Kits, n: int, period: float,
     while k < n:
         room = n - k
         if room_of is not None:
-            room = min(room, int(room_of(engine)))
+            room = min(room, int(room_of(engine, sp)))
         if room < 1:
             per_tick("run" if room == 0 else "fault")
             k += 1
@@ -283,9 +304,9 @@ def _run(engine: Any, link: Any, kits: _Kits, n: int, period: float,
             k += 1
             continue
         if loop is not None:
-            loop(sk, ek, rows, bound, tau, rec, recs, out)
+            loop(sk, ek, rows, bound, tau, rec, sp, recs, out)
         else:
-            _python_loop(kits, sk, ek, rows, bound, tau, rec, recs, out, state)
+            _python_loop(kits, sk, ek, rows, bound, tau, rec, sp, recs, out, state)
         j, code, m = out.tolist()
         link.note_stretch(sk)         # the simulator's Python state and the link's health
         if j:                         # the quiet ticks' objects: the engine's and the run's

@@ -199,3 +199,13 @@ def test_stretch_records_taken_as_each_tick(monkeypatch, name, seed, duration):
     st = sb["stretch"]
     assert st["share"] > 0.8 and st["stretches"] >= sb["ticks"] // 37
     assert st["ticks"] + sum(st["python_ticks"].values()) == sb["ticks"]
+
+
+def test_stretch_record_is_the_runs_tick_record():
+    """A stretch tick's record has the columns of the run's per-tick record, in its order
+    (its engine values, psi in rad as the engine gives it, then the state)."""
+    from sim.experiments.run import CSV_COLUMNS, ENGINE_COLUMNS
+    series = CSV_COLUMNS[:1] + CSV_COLUMNS[2:]      # (the series: CSV_COLUMNS without mode)
+    engine = [series[i].replace("psi_est_deg", "psi_est") for i in ENGINE_COLUMNS]
+    assert list(stretch_mod.RECORD_COLUMNS[:14]) == engine
+    assert stretch_mod.RECORD_WIDTH == len(ENGINE_COLUMNS) + 12

@@ -432,11 +432,13 @@ def _run(scenario: Any, seed: int | None, duration: float | None, record: str | 
 
     period = cfg.period_s
 
-    def stretch_room(eng: Any) -> int:
+    def stretch_room(eng: Any, sp_out: np.ndarray) -> int:
         """The ticks from now a stretch may run before one of the run's own events (the
         schedule's next item, the block's flush, the series' end, a fault's next change or the
         injector's next command) or 0: each of them the per-tick way (:mod:`sim.stretch`);
-        -1 while a fault is on (or its injector's next action is this tick)."""
+        -1 while a fault is on (or its injector's next action is this tick). The setpoint's
+        x_d, psi_d_deg, z_d, ydot_d of the stretch's records are written into ``sp_out``."""
+        nonlocal sp_seen, x_d, psi_d_deg, z_d, ydot_d
         if rec is not None or ident_ticks is not None or k >= n or eng.mode != mode_seen:
             return 0    # (the mode not yet the run's: its first tick)
         room = min(n - k, block_ticks - (k - cur[3]))   # its last tick flushes the block
@@ -451,6 +453,10 @@ def _run(scenario: Any, seed: int | None, duration: float | None, record: str | 
             if ahead < 1:
                 return -1       # (a fault on, or its re-arm window: sim.stretch counts "fault")
             room = min(room, ahead)
+        sp = eng.follower.setpoint
+        if sp is not sp_seen:
+            sp_seen, x_d, psi_d_deg, z_d, ydot_d = sp, sp.x_d, sp.psi_d_deg, sp.z_d, sp.ydot_d
+        sp_out[0], sp_out[1], sp_out[2], sp_out[3] = x_d, psi_d_deg, z_d, ydot_d
         return room
 
     def on_stretch(recs: np.ndarray) -> None:
@@ -459,25 +465,9 @@ def _run(scenario: Any, seed: int | None, duration: float | None, record: str | 
         count, the block flushed where it ends one. A stretch changes no mode, takes no fix,
         saturates no axis and meets no schedule item or fault (the kits and
         :func:`stretch_room` bound it so), so nothing else of ``on_tick`` happens in it."""
-        nonlocal k, sp_seen, x_d, psi_d_deg, z_d, ydot_d
+        nonlocal k
         m = recs.shape[0]
-        sp = engine.follower.setpoint
-        if sp is not sp_seen:
-            sp_seen, x_d, psi_d_deg, z_d, ydot_d = sp, sp.x_d, sp.psi_d_deg, sp.z_d, sp.ydot_d
-        A = np.empty((m, width))
-        A[:, 0:2] = recs[:, 0:2]             # t, est.x
-        A[:, 2] = x_d
-        A[:, 3] = recs[:, 2]                 # est.psi
-        A[:, 4] = psi_d_deg
-        A[:, 5] = recs[:, 3]                 # est.z
-        A[:, 6] = z_d
-        A[:, 7] = recs[:, 4]                 # est.ydot
-        A[:, 8] = ydot_d
-        yd = recs[:, 5]                      # ydot_d_in_force, NaN for None
-        A[:, 9] = np.where(yd != yd, ydot_d, yd)
-        A[:, 10:14] = recs[:, 6:10]          # tau
-        A[:, 14:] = recs[:, 10:22]           # the state (eta, nu)
-        put(A.ravel().tolist())
+        put(recs.ravel().tolist())
         modes.extend([mode_seen] * m)   # (the mode of the tick before, as each of its ticks')
         k += m
         if k - cur[3] == block_ticks and k <= n:
