@@ -47,7 +47,9 @@ import numpy as np
 from numba import njit
 
 from core.clock import run_lockstep as run_per_tick
+from core.engine.stretch import quiet_tick_nb
 from core.link import make_safe
+from sim.simulator import kit_time_nb, send_tau_nb, sim_tick_nb
 
 #: the environment variable that turns stretches off ("0") for every run of the process
 STRETCH_ENV = "SONARSERVO_STRETCH"
@@ -102,24 +104,15 @@ class StretchStats:
 
 class _Kits:
     """The engine's and simulator's kit calls (:mod:`core.engine.stretch`,
-    :mod:`sim.simulator`), looked up once a run: ``ok`` False where a kit is missing (every
-    tick per tick). ``loop`` is :func:`stretch_loop_nb`, the stretch's ticks in one compiled
-    call; kits of Python functions (tests) leave it None and go through :func:`_python_loop`."""
+    :mod:`sim.simulator`): ``ok`` False where the engine or the link has no kit (every tick
+    per tick). ``loop`` is :func:`stretch_loop_nb`, the stretch's ticks in one compiled call;
+    kits of Python functions (tests) leave it None and go through :func:`_python_loop`."""
 
     def __init__(self, engine: Any, link: Any) -> None:
-        self.ok = False
-        self.loop = None
-        if not hasattr(engine, "stretch_kit") or not hasattr(link, "stretch_kit"):
-            return
-        try:
-            from core.engine.stretch import quiet_tick_nb
-            from sim.simulator import kit_time_nb, send_tau_nb, sim_tick_nb
-        except ImportError:
-            return
+        self.ok = hasattr(engine, "stretch_kit") and hasattr(link, "stretch_kit")
         self.quiet_tick_nb, self.sim_tick_nb, self.send_tau_nb = quiet_tick_nb, sim_tick_nb, send_tau_nb
         self.kit_time_nb = kit_time_nb
-        self.loop = _compiled_loop()
-        self.ok = True
+        self.loop = stretch_loop_nb
 
 
 #: the outcome of a stretch's loop (``out``, int64): the ticks done, the code that broke it (0:
@@ -129,8 +122,6 @@ OUT_TICKS, OUT_CODE, OUT_ROWS = range(3)
 #: the code of a command the simulator's ``send_tau_nb`` did not take (its tick is done: its
 #: command goes through ``SimLink.send_tau``)
 SEND_BROKE = 1 << 20
-
-_LOOP = None
 
 
 @njit(cache=True)
@@ -156,43 +147,31 @@ def _record(r, t, rec, sp, state):  # pragma: no cover - compiled
         r[14 + i] = state[i]
 
 
-def _compiled_loop():
-    """:func:`stretch_loop_nb` compiled (made at the first run with both kits: numba's
-    cache, tests/warm_numba.py)."""
-    global _LOOP
-    if _LOOP is None:
-        from core.engine.stretch import quiet_tick_nb
-        from sim.simulator import kit_time_nb, send_tau_nb, sim_tick_nb
-
-        @njit(cache=True)
-        def stretch_loop_nb(sk, ek, rows, bound, tau, rec, sp, recs, out):  # pragma: no cover - compiled
-            """A stretch's ticks, at most ``bound``: per tick the simulator's period
-            (``sim_tick_nb``), the engine's quiet tick from its rows (``quiet_tick_nb``) and its
-            command (``send_tau_nb``), and the run's record of the tick into ``recs[j]``
-            (:data:`RECORD_COLUMNS`: t, the estimate's x psi z ydot and the setpoint ``sp``'s
-            x_d psi_d_deg z_d ydot_d in turn, the along-wall speed in force (``ydot_d`` for
-            NaN, the engine's None), tau, then the simulator's state eta, nu: ``buf[0:12]``).
-            Stops at the first code (``out``: :data:`OUT_TICKS` ...)."""
-            buf = sk.buf
-            for j in range(bound):
-                m = sim_tick_nb(sk, rows)
-                if m < 0:
-                    out[0], out[1], out[2] = j, m, 0
-                    return
-                t = kit_time_nb(sk)
-                c = quiet_tick_nb(ek, rows, m, t, tau, rec)
-                if c != 0:
-                    out[0], out[1], out[2] = j, c, m
-                    return
-                s = send_tau_nb(sk, tau)
-                _record(recs[j], t, rec, sp, buf)
-                if s != 0:
-                    out[0], out[1], out[2] = j + 1, SEND_BROKE, 0
-                    return
-            out[0], out[1], out[2] = bound, 0, 0
-
-        _LOOP = stretch_loop_nb
-    return _LOOP
+@njit(cache=True)
+def stretch_loop_nb(sk, ek, rows, bound, tau, rec, sp, recs, out):  # pragma: no cover - compiled
+    """A stretch's ticks, at most ``bound``: per tick the simulator's period (``sim_tick_nb``),
+    the engine's quiet tick from its rows (``quiet_tick_nb``) and its command (``send_tau_nb``),
+    and the run's record of the tick into ``recs[j]`` (:func:`_record`: the simulator's state
+    from its kit's ``buf[0:12]``). Stops at the first code (``out``: :data:`OUT_TICKS`,
+    :data:`OUT_CODE`, :data:`OUT_ROWS`). One call a stretch: numba calls the kits' compiled
+    functions directly, their tuples of arrays unboxed once."""
+    buf = sk.buf
+    for j in range(bound):
+        m = sim_tick_nb(sk, rows)
+        if m < 0:
+            out[0], out[1], out[2] = j, m, 0
+            return
+        t = kit_time_nb(sk)
+        c = quiet_tick_nb(ek, rows, m, t, tau, rec)
+        if c != 0:
+            out[0], out[1], out[2] = j, c, m
+            return
+        s = send_tau_nb(sk, tau)
+        _record(recs[j], t, rec, sp, buf)
+        if s != 0:
+            out[0], out[1], out[2] = j + 1, SEND_BROKE, 0
+            return
+    out[0], out[1], out[2] = bound, 0, 0
 
 
 def _python_loop(kits: _Kits, sk: Any, ek: Any, rows: np.ndarray, bound: int, tau: np.ndarray,

@@ -779,7 +779,9 @@ def format_summary(s: dict) -> str:
         f"final mode {s['final_mode']}",
         f"  collisions {s['collisions']}" + (f" (FAILED: {s['failure']})" if s['failed'] else ""),
         f"  wall time {s['wall_time_s']:.2f} s = {s['realtime_factor']:.0f}x real time "
-        f"(CPU {s['cpu_time_s']:.2f} s = {s['realtime_factor_cpu']:.0f}x)",
+        f"(CPU {s['cpu_time_s']:.2f} s = {s['realtime_factor_cpu']:.0f}x)"
+        + (f"; {s['stretch']['share'] * 100:.0f} % of ticks in compiled stretches"
+           if s.get("stretch") else ""),
     ]
     if s.get("defaults_file"):
         lines.insert(1, f"  operator defaults applied from {s['defaults_file']}")
