@@ -158,6 +158,15 @@ def count_times_nb(t, dev, times, rows, newest, measure, cutoff, now, span, rate
     return held
 
 
+@njit(cache=True)
+def count_log_nb(log, times, rows, newest, rate_age):  # pragma: no cover - compiled
+    """A stretch's log ((L, 2): each row's device and time s, :func:`sim.simulator.
+    sim_tick_nb`'s and :func:`sim.simulator.send_tau_nb`'s) counted as :func:`count_times_nb`
+    counts times (no window cut): returns its count."""
+    return count_times_nb(log[:, 1].copy(), log[:, 0].astype(np.intp), times, rows, newest,
+                          False, 0.0, 0.0, 0.0, rate_age)
+
+
 class SimLink:
     """A :class:`core.link.Link` onto a :class:`~sim.simulator.Simulator`.
 
@@ -253,7 +262,9 @@ class SimLink:
     def stretch_kit(self, period: float, periods: int = STRETCH_PERIODS) -> SimKit | None:
         """The simulator's kit for a stretch of control periods of ``period`` s
         (:meth:`sim.simulator.Simulator.stretch_kit`: :func:`sim.simulator.sim_tick_nb`,
-        :func:`sim.simulator.send_tau_nb`), or None: the link closed, a fault injector not
+        :func:`sim.simulator.send_tau_nb`), or None: the link closed, samples waiting to be
+        polled (the simulator's made before the kit, or handed back, :meth:`hand_rows`: their
+        poll comes first), a fault injector not
         quiet now (:meth:`sim.faults.FaultInjector.quiet_until`), or no stretch on the
         simulator. The kit stops before a period that reaches the injector's next change.
         The times not yet counted for health are counted first (the kit's are counted
@@ -262,7 +273,7 @@ class SimLink:
         Between this call and :meth:`note_stretch` the driver steps the simulator only
         through the kit; at a period the kit refuses (a code < 0) it calls note_stretch,
         then :meth:`advance` (and the engine's tick) in Python."""
-        if self._closed:
+        if self._closed or self._queue or self.sim._out:   # (samples waiting: polled first)
             return None
         n = self._advance_n[1] if period == self._advance_n[0] else self._ticks_of(period)
         stop = math.inf
@@ -303,18 +314,15 @@ class SimLink:
         path leaves it (:meth:`sim.simulator.Simulator.end_stretch`; the kit ended), and
         the kit's log (its periods' rows' devices and times, its commands' times) counted
         for :meth:`health` as :meth:`poll` and :meth:`send_tau` would have left them
-        (:func:`count_times_nb`, after every batch left from before the stretch, which
+        (:func:`count_log_nb`, after every batch left from before the stretch, which
         :meth:`stretch_kit` counted; a batch since, of a Python period, after them)."""
         log = self.sim.end_stretch(kit)
         m = log.shape[0]
         if not m:
             return
-        t = log[:, 1].copy()
-        dev = log[:, 0].astype(np.intp)
         if self._held + m > self._times_buf.shape[1]:
             self._grow(self._held + m)
-        held = count_times_nb(t, dev, self._times_buf, self._rows, self._newest, False, 0.0,
-                              0.0, 0.0, self._rate_age)
+        held = count_log_nb(log, self._times_buf, self._rows, self._newest, self._rate_age)
         if held < 0:
             raise RuntimeError(f"link health: a device's row of times is full "
                                f"({self._times_buf.shape[1]} times; not widened for {m} new)")
@@ -326,7 +334,7 @@ class SimLink:
         (:meth:`sim.sensors.SensorSuite.rows_samples`, through the fault filter as
         :meth:`advance` passes them), waiting in the link's queue for the next poll; their
         times are the kit's log's (:meth:`note_stretch`), not counted again."""
-        samples = self.sim.sensors.rows_samples(rows, m)
+        samples = self.sim.sensors.rows_samples(rows, m, False)    # (depth rows finished)
         if self.faults is not None and samples:
             samples = self.faults.filter(samples)
         self._queue.extend(samples)

@@ -49,7 +49,7 @@ from numba import njit
 from core.clock import run_lockstep as run_per_tick
 from core.engine.stretch import quiet_tick_nb
 from core.link import make_safe
-from sim.simulator import kit_time_nb, send_tau_nb, sim_tick_nb
+from sim.simulator import SK_BUF, kit_time_nb, send_tau_nb, sim_tick_nb
 
 #: the environment variable that turns stretches off ("0") for every run of the process
 STRETCH_ENV = "SONARSERVO_STRETCH"
@@ -152,10 +152,10 @@ def stretch_loop_nb(sk, ek, rows, bound, tau, rec, sp, recs, out):  # pragma: no
     """A stretch's ticks, at most ``bound``: per tick the simulator's period (``sim_tick_nb``),
     the engine's quiet tick from its rows (``quiet_tick_nb``) and its command (``send_tau_nb``),
     and the run's record of the tick into ``recs[j]`` (:func:`_record`: the simulator's state
-    from its kit's ``buf[0:12]``). Stops at the first code (``out``: :data:`OUT_TICKS`,
+    from its kit's buffer ``sk[SK_BUF][0:12]``). Stops at the first code (``out``: :data:`OUT_TICKS`,
     :data:`OUT_CODE`, :data:`OUT_ROWS`). One call a stretch: numba calls the kits' compiled
     functions directly, their tuples of arrays unboxed once."""
-    buf = sk.buf
+    buf = sk[SK_BUF]
     for j in range(bound):
         m = sim_tick_nb(sk, rows)
         if m < 0:

@@ -12,9 +12,12 @@ import numpy as np
 import pytest
 
 from sim.link import SimLink
+from sim.params import make_params
 from sim.scenario import PAPER_WAVES, build, parse_scenario
-from sim.simulator import (SIM_NEAR, SIM_SONAR, SIM_STOP, SIM_TAU, kit_time_nb, send_tau_nb,
-                           sim_tick_nb)
+from sim.simulator import (SIM_NEAR, SIM_SONAR, SIM_STOP, SIM_TAU, SK_BUF, SK_CMD, SK_CTL, SK_SCHED,
+                           SK_ST, Simulator, kit_time_nb, send_tau_nb, sim_tick_nb)
+from sim.waves import ReflectedSea, RegularWave, medium_jonswap, numpy_sum_nb, wave_pressure_head_nb
+from sim.world import Current, Wall, World
 
 PERIOD = 0.02
 #: paper-waves 1.2 m from the wall in a 0.08 m/s current, a weak surge thruster over
@@ -82,11 +85,15 @@ def _python_tick(link: SimLink, k: int) -> list:
     return samples
 
 
-def _run_both(ticks: int, text: str = TEXT, fidelity: str = "fix", bounded: bool = True):
+def _run_both(ticks: int, text: str = TEXT, fidelity: str = "fix", bounded: bool = True,
+              make=None):
     """The same run stepped both ways, compared every tick; returns what the stretches did.
-    ``bounded``: each stretch as long as the link's bound, else until the kit refuses."""
-    ref_sim, ref = _build(text, fidelity)
-    sim, link = _build(text, fidelity)
+    ``bounded``: each stretch as long as the link's bound, else until the kit refuses;
+    ``make``: the (simulator, link) builder (else the scenario ``text``'s). Each period's
+    samples the kit's way are its rows handed to the link (``hand_rows``) and polled."""
+    make = make or (lambda: _build(text, fidelity))
+    ref_sim, ref = make()
+    sim, link = make()
     rows = np.empty((64, 8))
     codes: dict[int, int] = {}
     stretched = 0
@@ -112,7 +119,8 @@ def _run_both(ticks: int, text: str = TEXT, fidelity: str = "fix", bounded: bool
             if m < 0:
                 codes[m] = codes.get(m, 0) + 1
                 break
-            samples = sim.sensors.rows_samples(rows, m)
+            link.hand_rows(rows, m)          # (as an engine's broken tick takes them)
+            samples = link.poll()
             t = kit_time_nb(kit)
             assert send_tau_nb(kit, _command(k)) == 0
             check(samples, sim.state_view.tolist())
@@ -132,7 +140,8 @@ def _run_both(ticks: int, text: str = TEXT, fidelity: str = "fix", bounded: bool
     assert sim.tau_command.tolist() == ref_sim.tau_command.tolist()
     assert sim.saturated.tolist() == ref_sim.saturated.tolist()
     assert _health(link) == _health(ref)
-    assert link.faults.stats == ref.faults.stats
+    if link.faults is not None:
+        assert link.faults.stats == ref.faults.stats
     return stretched, codes, sim
 
 
@@ -154,6 +163,55 @@ def test_a_stretch_is_the_per_period_path_through_a_current_waves_faults_sonar_a
     assert stretched > 100
 
 
+def test_a_stretch_at_image_fidelity_is_the_per_period_path_its_frames_rendered_the_python_way():
+    """At image fidelity the frames are rendered at capture in the Python periods: 100
+    periods (2 s, 4 frames) both ways equal, the kit refusing each capture and delivery."""
+    stretched, codes, _ = _run_both(100, TEXT_NO_REARM, "image", bounded=False)
+    assert codes.get(SIM_SONAR, 0) >= 4 and stretched > 60
+
+
+@pytest.mark.parametrize("sea", ["regular", "jonswap"])
+def test_a_stretch_with_the_depth_ports_wave_head_is_the_per_period_path(sea):
+    """The depth port reading the waves' dynamic pressure (depth_wave_pressure): the kit adds
+    the head to its depth rows by the compiled rule the per-period path calls
+    (sim.waves.wave_pressure_head_nb), every reading equal over 150 periods in a regular
+    wave and a 150-component JONSWAP sea."""
+    waves = RegularWave(0.3, 2.0, 20.0) if sea == "regular" else medium_jonswap(20.0, seed=4)
+
+    def make():
+        world = World(walls=(Wall(),), waves=waves, current=Current(0.05, 60.0))
+        sim = Simulator(make_params({}), world, [-3.0, 0.0, 0.6, 0.0, 0.0, 0.0], np.zeros(6), 7,
+                        sensors_config={"depth_wave_pressure": True}, fidelity="fix")
+        sim.arm()
+        return sim, SimLink(sim)
+
+    stretched, codes, sim = _run_both(150, make=make)
+    assert sim.sensors._head and stretched > 120
+
+
+def test_the_compiled_wave_head_is_the_numpy_rule_bit_for_bit():
+    """The depth port's wave head compiled (sim.waves.wave_pressure_head_nb) is the numpy
+    expression it replaced (written here as the reference: the element-wise terms, np.sum)
+    at 3000 random points and times of a regular wave, a reflected sea and a JONSWAP sea;
+    numpy_sum_nb is np.sum for 1-1000 items."""
+    rng = np.random.default_rng(11)
+    for fld in (RegularWave(0.15, 1.5, 30.0), ReflectedSea(RegularWave(0.2, 1.8, 10.0), Wall(), 0.9),
+                medium_jonswap(seed=3)):
+        c = fld.realise(None)
+        for _ in range(1000):
+            t, x, y = rng.uniform(0, 600), rng.uniform(-20, 20), rng.uniform(-20, 20)
+            z = rng.uniform(-0.5, 4.0)
+            zz, h = max(z, 0.0), float(c.depth_m)
+            chi = c.k * (x * np.cos(c.beta) + y * np.sin(c.beta)) + c.phase - c.omega * t
+            f = (np.exp(-c.k * zz) + np.exp(-c.k * (2.0 * h - zz))) / (1.0 + np.exp(-2.0 * c.k * h))
+            want = float(np.sum(c.amp * f * np.cos(chi)))
+            assert wave_pressure_head_nb(t, x, y, z, c.table(), h) == want
+    for n in (1, 7, 8, 9, 127, 128, 129, 300, 1000):
+        for _ in range(20):
+            a = rng.standard_normal(n) * 10.0 ** rng.integers(-3, 4, n)
+            assert numpy_sum_nb(a) == np.sum(a)
+
+
 def test_a_stretch_with_the_dvls_re_arm_window_open_is_the_per_period_path():
     """The DVL's fault re-armed 0.5 s after it clears: the operator's window (from 3.1 s)
     is not quiet, its periods go the Python way, equal all the same."""
@@ -172,12 +230,12 @@ def test_a_period_near_the_wall_returns_a_code_and_changes_nothing():
         if kit is None:
             _python_tick(link, k)
             continue
-        before = (sim.state.tolist(), kit.cmd.tolist(), kit.st.tolist(), kit.sched.tolist(),
-                  kit.ctl[:9].tolist(), kit.buf.tolist()[:25])
+        before = (sim.state.tolist(), kit[SK_CMD].tolist(), kit[SK_ST].tolist(), kit[SK_SCHED].tolist(),
+                  kit[SK_CTL][:9].tolist(), kit[SK_BUF].tolist()[:25])
         m = sim_tick_nb(kit, rows)
         if m == SIM_NEAR:
-            after = (sim.state.tolist(), kit.cmd.tolist(), kit.st.tolist(), kit.sched.tolist(),
-                     kit.ctl[:9].tolist(), kit.buf.tolist()[:25])
+            after = (sim.state.tolist(), kit[SK_CMD].tolist(), kit[SK_ST].tolist(), kit[SK_SCHED].tolist(),
+                     kit[SK_CTL][:9].tolist(), kit[SK_BUF].tolist()[:25])
             assert after == before
             link.note_stretch(kit)
             n_contacts = sim.contact_ticks
@@ -199,14 +257,16 @@ def test_a_non_finite_command_is_refused_by_send_tau_nb_and_the_command_kept():
     sum that overflows of 4 finite numbers passes, as in set_tau."""
     sim, link = _build()
     link.advance(PERIOD)
+    assert link.stretch_kit(PERIOD) is None   # (the period's samples not yet polled)
+    link.poll()
     kit = link.stretch_kit(PERIOD)
     assert kit is not None
-    before = (kit.cmd.tolist(), kit.ctl[:9].tolist())
+    before = (kit[SK_CMD].tolist(), kit[SK_CTL][:9].tolist())
     for bad in ([math.nan, 0, 0, 0], [0, 0, math.inf, 0], [0, 0, 0, -math.inf]):
         assert send_tau_nb(kit, np.array(bad, float)) == SIM_TAU
         with pytest.raises(ValueError):
             sim.set_tau(np.array(bad, float))
-    assert (kit.cmd.tolist(), kit.ctl[:9].tolist()) == before
+    assert (kit[SK_CMD].tolist(), kit[SK_CTL][:9].tolist()) == before
     assert send_tau_nb(kit, np.array([1e308, 1e308, 0.0, 0.0])) == 0
 
 
@@ -240,3 +300,38 @@ def test_an_active_fault_gives_no_kit_and_a_quiet_injector_bounds_the_stretch_by
     assert sim._thr_fault is not None and link.stretch_kit(PERIOD) is None  # ended at 1.73 s
     _python_tick(link, k)                # before_step(1.74): the fault cleared
     assert sim._thr_fault is None and link.stretch_kit(PERIOD) is not None
+
+
+def test_a_kit_runs_every_period_it_is_made_for_and_is_made_again_only_when_it_needs_room():
+    """A kit made for 300 periods runs 300 (its noise drawn ahead, its log's room) without a
+    code; the next kits, for fewer periods, are the same arrays refreshed; the run equals
+    the per-period path's (its state after the 300 periods and 40 more in 4 stretches)."""
+    def make():
+        sim = Simulator(make_params({}), World(current=Current(0.05, 60.0)),
+                        [-3.0, 0.0, 0.6, 0.0, 0.0, 0.3], np.zeros(6), 5, sonar_config=False)
+        sim.arm()
+        link = SimLink(sim)
+        link.advance(PERIOD)
+        link.poll()
+        return sim, link
+
+    ref_sim, ref = make()
+    sim, link = make()
+    rows = np.empty((64, 8))
+    kit = link.stretch_kit(PERIOD, 300)
+    arena = kit[SK_CTL]
+    for k in range(300):
+        assert sim_tick_nb(kit, rows) >= 0
+        assert send_tau_nb(kit, _command(k)) == 0
+        _python_tick(ref, k)
+    link.note_stretch(kit)
+    for k in range(300, 340, 10):
+        kit = link.stretch_kit(PERIOD, 10)
+        assert kit[SK_CTL] is arena
+        for i in range(10):
+            assert sim_tick_nb(kit, rows) >= 0
+            send_tau_nb(kit, _command(k + i))
+            _python_tick(ref, k + i)
+        link.note_stretch(kit)
+    assert sim.state.tolist() == ref_sim.state.tolist() and _health(link) == _health(ref)
+    assert sim_tick_nb(kit, rows) == SIM_STOP          # an ended kit runs nothing
