@@ -289,7 +289,8 @@ def _run(engine: Any, link: Any, kits: _Kits, n: int, period: float,
         j, code, m = out.tolist()
         link.note_stretch(sk)         # the simulator's Python state and the link's health
         if j:                         # the quiet ticks' objects: the engine's and the run's
-            engine.end_stretch()
+            if code <= 0 or code == SEND_BROKE:   # (Engine.finish_tick ends it itself first)
+                engine.end_stretch()
             if on_stretch is not None:
                 on_stretch(recs[:j])
             st.stretches += 1
