@@ -55,13 +55,14 @@ def _untimed(v):
     return v
 
 
-def fly(name: str, seconds: float, quiet: bool, faults=(), seed: int = 3, at=None):
+def fly(name: str, seconds: float, quiet: bool, faults=(), seed: int = 3, at=None,
+        fidelity: str = "fix"):
     """Fly ``name`` for ``seconds`` (``at``: tick index -> a callable of the engine, run before
     that tick); returns (each tick's record, the end state, ticks quiet, the engine)."""
     sc = load_scenario(name)
     if faults:
         sc = dataclasses.replace(sc, faults=parse_faults(list(faults), seconds))
-    _, link, cfg = build(sc, seed, "fix")
+    _, link, cfg = build(sc, seed, fidelity)
     polled = Polled(link)
     eng = Engine(polled, cfg)
     assert eng.command({"op": "arm"})["ok"]
@@ -103,9 +104,9 @@ def codes(monkeypatch):
     return seen
 
 
-def assert_same_flight(name, seconds, faults=(), at=None):
-    ref, ref_state, _, _ = fly(name, seconds, False, faults, at=at)
-    got, got_state, n_quiet, eng = fly(name, seconds, True, faults, at=at)
+def assert_same_flight(name, seconds, faults=(), at=None, fidelity="fix"):
+    ref, ref_state, _, _ = fly(name, seconds, False, faults, at=at, fidelity=fidelity)
+    got, got_state, n_quiet, eng = fly(name, seconds, True, faults, at=at, fidelity=fidelity)
     for i, (a, b) in enumerate(zip(ref, got)):
         assert a == b, f"tick {i} (t = {a[0]:.2f} s) differs"
     assert len(ref) == len(got)
@@ -116,7 +117,9 @@ def assert_same_flight(name, seconds, faults=(), at=None):
 
 def test_quiet_ticks_fly_paper_calm_as_the_python_ticks(codes):
     n_quiet, n, _ = assert_same_flight("paper-calm", 20.0)
-    assert n_quiet == codes[QUIET] and n_quiet > 0.8 * n   # most ticks of a calm run are quiet
+    # most ticks of a calm run are quiet (the counted calls: those, and the kernel's one probe
+    # a process: stretch.check_kernel)
+    assert codes[QUIET] - n_quiet in (0, 1) and n_quiet > 0.8 * n
     assert codes[BREAK_HEALTH] > 0   # the 4 Hz health check: run in Python, the tick goes on
 
 
@@ -142,6 +145,13 @@ def test_depth_spikes_and_dvl_loss_break_to_python_with_the_same_result(codes):
     _, _, eng = assert_same_flight("paper-waves", 16.0, faults)
     assert codes[BREAK_INTAKE] >= 1          # a refused depth: the Python intake alerts
     assert eng.fusion.depth_refused >= 1
+
+
+def test_quiet_ticks_fly_the_same_between_imaged_frames():
+    # image fidelity: each frame rendered and detected on its Python tick, the ticks between
+    # quiet
+    n_quiet, n, _ = assert_same_flight("paper-calm", 5.0, fidelity="image")
+    assert n_quiet > 0.6 * n
 
 
 def test_switched_off_every_tick_goes_the_python_way(monkeypatch, codes):
@@ -183,3 +193,18 @@ def test_a_full_history_ring_breaks_to_python_which_grows_it(codes):
     at = {201: cut, 233: cut, 264: cut}
     assert_same_flight("paper-calm", 6.0, at=at)
     assert codes[stretch.BREAK_PROPAGATE] >= 1
+
+
+def test_the_compiled_tick_stamps_todays_sources_and_its_probe_changes_nothing():
+    # every call stamps the kit with the CRC of the sources it was compiled from (a stale
+    # numba cache, keyed on its own file only, would stamp another's); the probe that
+    # checks it once a process changes nothing of the engine
+    _, _, n_quiet, eng = fly("paper-calm", 3.0, True)
+    assert n_quiet > 0 and stretch.kernel_current(eng._kit_arrays[0])
+    eng.end_stretch()
+    kit = eng.stretch_kit()
+    assert kit is not None
+    before = {k: _untimed(v) for k, v in snapshot(eng).parts.items()}
+    stretch.check_kernel(kit)
+    assert stretch.kernel_current(kit[8])
+    assert {k: _untimed(v) for k, v in snapshot(eng).parts.items()} == before

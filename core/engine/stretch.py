@@ -34,9 +34,13 @@ What breaks a stretch (the tick goes to Python at that stage, :data:`STAGES`):
   gate refuses or that is not a number (the Python path alerts, counts, may take a jump);
 - :data:`BREAK_PROPAGATE` (the intake done): the estimator's history ring full, or a time
   before its last tick (the Python propagate grows it / restamps);
-- :data:`BREAK_CALM` (the estimate made): the health check due (``HEALTH_CHECK_S``), the
-  calm's deadline, a watch failing, the DVL's velocity not fresh or the estimate's velocity
-  not finite (the ladder then runs the look or walks, in Python);
+- :data:`BREAK_HEALTH` (the estimate made): the 4 Hz health check due (``HEALTH_CHECK_S``):
+  ``Engine.finish_tick`` runs it in Python (``Watchdog._link_problem``: the link's health,
+  which must be up to date with the stretch's rows) and, with no problem, the tick goes on
+  compiled from the calm (``K_RESUME``) and the stretch with it (the kit kept);
+- :data:`BREAK_CALM` (the estimate made, the health check run if due): the calm's deadline,
+  a watch failing, the DVL's velocity not fresh or the estimate's velocity not finite (the
+  ladder then runs the look or walks, in Python);
 - :data:`BREAK_LOOK` (the surge monitor's step run, or left to its update): news from it;
 - :data:`BREAK_LAW` (the law and the journal's tick run): an axis saturated (the
   saturation alert's timer) or a thrust that is not finite (the alarm).
@@ -48,6 +52,14 @@ devices heard, no recorder, no link report, no sonar beams, no open saturation, 
 run of the depth gate, the journal's segment the law's (no step test holding, no command
 pending).
 
+A kit stays the stretch's across calls (and ``stretch_kit`` returns it again) until a Python
+tick, a command (the calm dropped), another array in the engine (a ring grown, a restore) or
+a break ``finish_tick`` does not go on from. The driver: ``ek = engine.stretch_kit()``; per tick
+``code = quiet_tick_nb(ek, rows, m, t, tau, rec)`` (from a compiled loop), the command sent by
+the driver when 0; at the stretch's end ``engine.end_stretch()``; on a code, the link's
+health brought up to date, then ``engine.finish_tick(code, rows, m)`` (it sends the tick's
+thrust through the link, and leaves the engine's objects made).
+
 Timing figures: the ``compute`` entries of a stretch's ticks are the stretch's wall time over
 its ticks (each tick the mean), its ``wall_period`` entries likewise (timing fields only).
 """
@@ -55,7 +67,9 @@ from __future__ import annotations
 
 import math
 import os
+import sys
 import time
+import zlib
 
 import numpy as np
 from numba import njit
@@ -85,19 +99,45 @@ KIND_DVL, KIND_GYRO, KIND_ATT, KIND_DEPTH = 0.0, 1.0, 2.0, 3.0
 # last sample times, the health check's, the surge look's, the setpoint and period, the
 # thrust's judgement, the depth gate's figures; then what the completed ticks leave (the last
 # tick's time, its samples by kind, errors, saturation flags and the thrust it sent) and the
-# broken tick's look code, the ticks completed and those already made into objects
+# broken tick's look code, the ticks completed, the calls that took an intake (each kind's
+# K_TAKEN_* the number of the last call that took a sample of it: end_stretch makes the
+# objects of those taken since it last did)
 (K_UNTIL, K_NEAR_MIN, K_NEAR_MAX, K_CREDIBLE, K_LOST_TIMEOUT, K_NAV_ON, K_NAV_FROM, K_NAV_LIMIT,
  K_NAV_DVL, K_NAV_GYRO, K_NAV_DEPTH, K_HEALTH_T, K_HEALTH_S, K_DVL_FRESH, K_LEVER_X, K_XD, K_ZD,
  K_PSID, K_YDOTD, K_DT, K_THRUST_ON, K_GATE, K_RATE, K_LAST_T, K_N_DVL, K_N_GYRO, K_N_ATT,
- K_N_DEPTH, K_E_X, K_E_PSI, K_E_Z, K_E_YDOT, K_FLAGS, K_LOOK_CODE, K_TICKS, K_SYNCED, K_T,
+ K_N_DEPTH, K_E_X, K_E_PSI, K_E_Z, K_E_YDOT, K_FLAGS, K_LOOK_CODE, K_TICKS, K_CALLS, K_T,
  K_TAKEN_DVL, K_TAKEN_GYRO, K_TAKEN_ATT, K_TAKEN_DEPTH, K_TAU0, K_TAU1, K_TAU2, K_TAU3,
  K_RESUME, K_LAW_TAU) = range(47)
 #: (K_RESUME: 1.0, the next call goes on with its tick from the ladder's calm, its intake and
 #: estimate done, its health check run in Python; K_LAW_TAU: 4 floats, a broken tick's law's
 #: thrust)
-K_SIZE = K_LAW_TAU + 4
+#: K_STAMP: every call writes :data:`STAMP` there (a compiled copy made from other sources
+#: writes another, or nothing: :func:`kernel_current`); K_PROBE: 1.0, a call only stamps
+K_STAMP, K_PROBE = K_LAW_TAU + 4, K_LAW_TAU + 5
+K_SIZE = K_PROBE + 1
 #: the loop-period ring's length (``_Stats.period``'s: its last ``n`` ticks)
 PERIOD_RING = 500
+
+#: the sources the compiled quiet tick is made of (its own and its callees' files), their
+#: CRC-32 as a float: written by every call into the kit (``K_STAMP``). numba keys a cached
+#: function on its own file only, so a cache of :func:`quiet_tick_nb` (or of a driver's loop
+#: calling it) made before one of these files changed runs the old code: the stamp it writes
+#: is then another (:func:`kernel_current`; ``Engine.stretch_kit`` checks once a process and
+#: compiles it again)
+_SOURCES = ("core.engine.stretch", "core.fusion", "core.fossen", "core.control", "core.blas",
+            "core.actuator_monitor", "core.tuning", "core.engine.machine")
+
+
+def _sources_stamp() -> float:
+    crc = 0
+    for name in _SOURCES:
+        path = sys.modules[name].__file__   # (each imported by now: this module's imports)
+        with open(path, "rb") as fh:
+            crc = zlib.crc32(fh.read(), crc)
+    return float(crc)
+
+
+STAMP = _sources_stamp()
 
 
 @njit(cache=True)
@@ -151,6 +191,10 @@ def quiet_tick_nb(ek, rows: np.ndarray, m: int, t: float, tau_out: np.ndarray,
         :data:`QUIET`, or the stage code the Python continues from (``Engine.finish_tick``).
     """
     st, ring, mbuf, mst, mk, work, law, seg, ke, last, per = ek
+    ke[K_STAMP] = STAMP
+    if ke[K_PROBE] != 0.0:   # (kernel_current's probe: nothing else)
+        ke[K_PROBE] = 0.0
+        return QUIET
     if ke[K_RESUME] != 0.0:   # (the tick goes on after its health check: Engine.finish_tick)
         ke[K_RESUME] = 0.0
         return _quiet_after_health(st, mbuf, mst, mk, work, law, seg, ke, per, t, tau_out,
@@ -161,32 +205,34 @@ def quiet_tick_nb(ek, rows: np.ndarray, m: int, t: float, tau_out: np.ndarray,
     if not _prescan(rows, m, st, gate, rate):
         return BREAK_INTAKE
     n_dvl = n_gyro = n_att = n_depth = 0
+    call = ke[K_CALLS] + 1.0
+    ke[K_CALLS] = call
     for j in range(m):
         kind = rows[j, 0]
         ts = rows[j, 1]
         if kind == KIND_GYRO:
             if intake_gyro(st, ts, rows[j, 2], True):
                 last[1, :] = rows[j, :]
-                ke[K_TAKEN_GYRO] = 1.0
+                ke[K_TAKEN_GYRO] = call
             n_gyro += 1
             ke[K_NAV_GYRO] = ts   # (a gyro row is valid)
         elif kind == KIND_ATT:
             if intake_attitude(st, ts, rows[j, 2], rows[j, 3]):
                 last[2, :] = rows[j, :]
-                ke[K_TAKEN_ATT] = 1.0
+                ke[K_TAKEN_ATT] = call
             n_att += 1
         elif kind == KIND_DVL:
             valid = rows[j, 6] != 0.0
             if intake_dvl(st, ts, rows[j, 2], rows[j, 3], rows[j, 4], valid):
                 last[0, :] = rows[j, :]
-                ke[K_TAKEN_DVL] = 1.0
+                ke[K_TAKEN_DVL] = call
             n_dvl += 1
             if valid:
                 ke[K_NAV_DVL] = ts
         else:
             depth_gate(st, ts, rows[j, 2], gate, rate)   # (in the gate: the prescan's verdict)
             last[3, :] = rows[j, :]
-            ke[K_TAKEN_DEPTH] = 1.0
+            ke[K_TAKEN_DEPTH] = call
             n_depth += 1
             ke[K_NAV_DEPTH] = ts
     ke[K_N_DVL], ke[K_N_GYRO], ke[K_N_ATT], ke[K_N_DEPTH] = n_dvl, n_gyro, n_att, n_depth
@@ -310,6 +356,40 @@ def stretch_enabled() -> bool:
     return os.environ.get("SONARSERVO_STRETCH", "1") != "0"
 
 
+def kernel_current(ke: np.ndarray) -> bool:
+    """Whether the compiled quiet tick that last ran on the kit figures ``ke`` was made from
+    today's sources (:data:`STAMP`): a driver's compiled loop checks it after a stretch (its
+    own cached copy of :func:`quiet_tick_nb` may be older than this module)."""
+    return ke[K_STAMP] == STAMP
+
+
+#: whether this process's :func:`quiet_tick_nb` was checked against :data:`STAMP`
+_KERNEL_CHECKED: list = []
+
+
+def check_kernel(kit: tuple) -> None:
+    """Probe :func:`quiet_tick_nb` on ``kit`` (a call that only stamps: harmless for an older
+    compiled copy too, which finds a time before the estimator's history and stops there);
+    compiled again from today's sources when its stamp is another's (a stale numba cache).
+
+    Raises
+    ------
+    RuntimeError
+        If even a fresh compilation does not stamp :data:`STAMP`.
+    """
+    ke = kit[8]
+    for attempt in range(2):
+        ke[K_STAMP], ke[K_PROBE] = 0.0, 1.0
+        quiet_tick_nb(kit, np.zeros((1, ROW_COLUMNS)), 0, -math.inf, np.zeros(4), np.zeros(9))
+        ke[K_PROBE] = 0.0
+        if ke[K_STAMP] == STAMP:
+            _KERNEL_CHECKED.append(True)
+            return
+        quiet_tick_nb.recompile()
+    raise RuntimeError("core.engine.stretch.quiet_tick_nb: its compiled code is not today's "
+                       "sources' (clear the numba cache: the __pycache__ folders)")
+
+
 _perf_counter = time.perf_counter
 #: the saturation flags of a tick that clipped no axis (core.control.SATURATION_FLAGS[0])
 _UNSATURATED = SATURATION_FLAGS[0]
@@ -325,6 +405,9 @@ class Stretch:
     _kit: tuple | None = None
     _kit_c0 = 0.0
     _kit_calm = None
+    #: the kit's calls and ticks already made into objects (end_stretch)
+    _kit_seen = 0.0
+    _kit_synced = 0
     #: the kit's own arrays (its figures, the last rows, the periods), made once an engine
     _kit_arrays: tuple | None = None
 
@@ -388,6 +471,11 @@ class Stretch:
                                          np.zeros(PERIOD_RING))
         ke = arrays[0]
         ke[:] = 0.0
+        kit = (fu._st, fu._ring, mon._buf, mon._st, mon._k, f._work, f._law_k()[4], ls[2], ke,
+               arrays[1], arrays[2])
+        if not _KERNEL_CHECKED:
+            check_kernel(kit)
+            ke[:] = 0.0
         ke[K_UNTIL], ke[K_NEAR_MIN], ke[K_NEAR_MAX] = calm.until, calm.near_min, calm.near_max
         ke[K_CREDIBLE] = -1.0 if calm.credible is None else (1.0 if calm.credible else 0.0)
         ke[K_LOST_TIMEOUT] = self.config.lost_wall_timeout_s
@@ -402,9 +490,8 @@ class Stretch:
         ke[K_GATE], ke[K_RATE] = fu.depth_gate_m, fu.depth_rate_max_mps
         ke[K_LAST_T] = self._last_tick_t
         ke[K_TAU0:K_TAU3 + 1] = self.tau
-        kit = (fu._st, fu._ring, mon._buf, mon._st, mon._k, f._work, f._law_k()[4], ls[2], ke,
-               arrays[1], arrays[2])
         self._kit, self._kit_c0, self._kit_calm = kit, _perf_counter(), calm
+        self._kit_seen, self._kit_synced = 0.0, 0
         return kit
 
     def stretch_bound(self, t: float) -> int:
@@ -433,30 +520,33 @@ class Stretch:
         kit = self._kit
         if kit is None:
             return
-        ke_a, last = kit[8], kit[9]
-        ke = ke_a.tolist()
+        ke = kit[8].tolist()
         fu = self.fusion
         # the intake's objects (also of a broken tick's intake: its stage goes on from them)
-        if ke[K_TAKEN_GYRO]:
-            r = last[1].tolist()
-            fu._gyro_s = _gyro_sample(r[1], r[2], True)
-        if ke[K_TAKEN_DVL]:
-            r = last[0].tolist()
-            fu._dvl_s = _dvl_sample(r[1], r[2], r[3], r[4], True, r[5])
-        if ke[K_TAKEN_ATT]:
-            r = last[2].tolist()
-            fu._att_s = _attitude_sample(r[1], r[2], r[3], r[4])
-        if ke[K_TAKEN_DEPTH]:
-            r = last[3].tolist()
-            fu._depth_s = _depth_sample(r[1], r[2])
-        ke_a[K_TAKEN_DVL:K_TAKEN_DEPTH + 1] = 0.0
-        nav_t = self._nav_t
-        nav_t["dvl"], nav_t["gyro"], nav_t["depth"] = ke[K_NAV_DVL], ke[K_NAV_GYRO], ke[K_NAV_DEPTH]
+        seen = self._kit_seen
+        if ke[K_CALLS] > seen:
+            self._kit_seen = ke[K_CALLS]
+            last = kit[9].tolist()
+            if ke[K_TAKEN_GYRO] > seen:
+                r = last[1]
+                fu._gyro_s = _gyro_sample(r[1], r[2], True)
+            if ke[K_TAKEN_DVL] > seen:
+                r = last[0]
+                fu._dvl_s = _dvl_sample(r[1], r[2], r[3], r[4], True, r[5])
+            if ke[K_TAKEN_ATT] > seen:
+                r = last[2]
+                fu._att_s = _attitude_sample(r[1], r[2], r[3], r[4])
+            if ke[K_TAKEN_DEPTH] > seen:
+                r = last[3]
+                fu._depth_s = _depth_sample(r[1], r[2])
+            nav_t = self._nav_t
+            nav_t["dvl"], nav_t["gyro"], nav_t["depth"] = (ke[K_NAV_DVL], ke[K_NAV_GYRO],
+                                                           ke[K_NAV_DEPTH])
         ticks = int(ke[K_TICKS])
-        n = ticks - int(ke[K_SYNCED])
+        n = ticks - self._kit_synced
         if n <= 0:
             return
-        ke_a[K_SYNCED] = ticks
+        self._kit_synced = ticks
         now = _perf_counter()
         stats = self.stats
         c_tick = (now - self._kit_c0) / n
@@ -480,7 +570,7 @@ class Stretch:
                               int(ke[K_N_DEPTH]), 0)
         if fu._st[_T] == t:   # (the last propagate was the last completed tick's)
             self.estimate = fu._estimate()
-        self.tau = np.array(ke[K_TAU0:K_TAU3 + 1])
+        self.tau = kit[8][K_TAU0:K_TAU3 + 1].copy()
         f = self.follower
         self.errors = {"e_x": ke[K_E_X], "e_psi_deg": math.degrees(ke[K_E_PSI]),
                        "e_z": ke[K_E_Z], "e_ydot": ke[K_E_YDOT]}
@@ -496,13 +586,14 @@ class Stretch:
         kit = self._kit
         if kit is None:
             raise RuntimeError("finish_tick: no stretch under way (stretch_kit made none)")
-        self.end_stretch()
         ke = kit[8]
         t = float(ke[K_T])
         c0 = _perf_counter()
         fu = self.fusion
         link_problem = None
-        if code == BREAK_HEALTH:   # ModeLadder._update_mode's health check, in Python
+        if code != BREAK_HEALTH:
+            self.end_stretch()
+        else:   # ModeLadder._update_mode's health check, in Python (it reads no intake object)
             self.t = t   # (its alerts stamped with the tick's time)
             self._health_t = t
             link_problem = self._link_problem(t)
@@ -518,7 +609,7 @@ class Stretch:
                     except Exception as exc:
                         self._link_error(f"send_tau failed: {exc}")
                     return self.tau
-                self.end_stretch()   # (the tick's look or law may have run: go on from there)
+            self.end_stretch()   # (the tick's look or law may have run: go on from there)
         self._kit = None
         self._tick_clock(t)
         if code == BREAK_HEALTH:   # a link problem: the ladder walks on it
