@@ -2,7 +2,10 @@
 
 A *quiet* tick is one on which nothing happens that needs the engine's Python: the mode
 ladder's calm holds (:class:`core.engine.machine.Calm`), the mode is flown by eqs. 7-8 on the
-estimate (SERVOING, CORNER: ``ControlLaws._follow``), no sonar frame comes, the surge monitor
+estimate with an along-wall speed constant through the calm (SERVOING and CORNER:
+``ControlLaws._follow``; WALL END; TOO NEAR without an evasion; and on dead reckoning LOST
+WALL's hold-off and the lost-wall FAILSAFE's hold: ``Stretch._stretch_law``), no sonar frame
+comes, the surge monitor
 has nothing to say, no axis saturates. :func:`quiet_tick_nb` is such a tick in ONE compiled
 call from the sensors' sample rows, exact to :meth:`core.engine.Engine.tick` on it: the
 intake (the estimator's own compiled rules, :func:`core.fusion.intake_dvl` ...), the
@@ -46,8 +49,9 @@ What breaks a stretch (the tick goes to Python at that stage, :data:`STAGES`):
   saturation alert's timer) or a thrust that is not finite (the alarm).
 
 What is checked once, when the kit is made (``Engine.stretch_kit``, None when any fails):
-the calm built and its key (``CALM_KEY``) the engine's (only events change it), one tick look
-(the surge monitor's) left to ``_follow`` in the mode, the thrust on, the three navigation
+the calm built and its key (``CALM_KEY``) the engine's (only events change it), its one tick
+look the surge monitor's (left to the law, or run by the ladder: the same step before the
+same law) or none, a law of :meth:`Stretch._stretch_law`, the thrust on, the three navigation
 devices heard, no recorder, no link report, no sonar beams, no open saturation, no refusal
 run of the depth gate, the journal's segment the law's (no step test holding, no command
 pending).
@@ -74,14 +78,17 @@ import zlib
 import numpy as np
 from numba import njit
 
-from core.control import SATURATION_FLAGS, looked_control_tick, nearest_wall, thrust_sent
+from core.control import (SATURATION_FLAGS, control_tick, hold_off_distance,
+                          looked_control_tick, nearest_wall, thrust_sent)
 from core.engine.config import DVL_FRESH_S, HEALTH_CHECK_S
 from core.engine.ladder import CALM_KEY
+from core.engine.laws import ControlLaws
 from core.engine.machine import credible_of
-from core.fusion import (_AGE, _T, _CODE, _PSI, _R, _THETA, _PHI, _U, _V, _VAR_X,
+from core.fusion import (_AGE, _DR, _T, _CODE, _PSI, _R, _THETA, _PHI, _U, _V, _VAR_X,
                          _W, _X, _YDOT, _Z, DEPTH_FIRST, DEPTH_IN_GATE, depth_gate,
                          intake_attitude, intake_dvl, intake_gyro, propagate_state)
 from core.messages import AttitudeSample, DepthSample, DvlSample, GyroSample, slot_maker
+from core.tuning import segment_update
 
 #: the stage codes of :func:`quiet_tick_nb` (0: the tick done quiet)
 QUIET, BREAK_INTAKE, BREAK_PROPAGATE, BREAK_CALM, BREAK_LOOK, BREAK_LAW, BREAK_HEALTH = range(7)
@@ -114,7 +121,13 @@ KIND_DVL, KIND_GYRO, KIND_ATT, KIND_DEPTH = 0.0, 1.0, 2.0, 3.0
 #: K_STAMP: every call writes :data:`STAMP` there (a compiled copy made from other sources
 #: writes another, or nothing: :func:`kernel_current`); K_PROBE: 1.0, a call only stamps
 K_STAMP, K_PROBE = K_LAW_TAU + 4, K_LAW_TAU + 5
-K_SIZE = K_PROBE + 1
+#: K_HOLD: 1.0, the law holds off the last known wall on dead reckoning (LostWall's
+#: ``_hold_off``: x_d the hold-off distance, the journal's tick taken after the law);
+#: K_STANDOFF its standoff, m; K_HOLD_XD the tick's hold-off distance, m
+K_HOLD, K_STANDOFF, K_HOLD_XD = K_PROBE + 1, K_PROBE + 2, K_PROBE + 3
+#: K_NO_LOOK: 1.0, the calm has no tick look (the lost-wall FAILSAFE's hold: the law alone)
+K_NO_LOOK = K_HOLD_XD + 1
+K_SIZE = K_NO_LOOK + 1
 #: the loop-period ring's length (``_Stats.period``'s: its last ``n`` ticks)
 PERIOD_RING = 500
 
@@ -265,25 +278,45 @@ def _quiet_after_health(st, mbuf, mst, mk, work, law, seg, ke, per, t, tau_out, 
             return BREAK_CALM
     # 4. the surge look (Evasion._surge_look: a fresh DVL velocity, finite inputs) and eqs.
     # 7-8 with the journal's tick (ControlLaws._follow -> core.control.looked_control_tick)
-    if not t - ke[K_NAV_DVL] <= ke[K_DVL_FRESH]:
+    looked = ke[K_NO_LOOK] == 0.0
+    if looked and not t - ke[K_NAV_DVL] <= ke[K_DVL_FRESH]:
         return BREAK_CALM
     x, psi, z = st[_X], st[_PSI], st[_Z]
     u, v, w, r, phi, theta = st[_U], st[_V], st[_W], st[_R], st[_PHI], st[_THETA]
-    if not math.isfinite(u + v + w + r + phi + theta):
+    if looked and not math.isfinite(u + v + w + r + phi + theta):
         return BREAK_CALM
+    hold = ke[K_HOLD] != 0.0
+    x_d, seg_t = ke[K_XD], t
+    if hold:   # (LostWall._hold_off: on dead reckoning with x, psi, z, else station keeping)
+        if not (st[_DR] != 0.0 and math.isfinite(x) and math.isfinite(psi)
+                and math.isfinite(z)):
+            return BREAK_CALM
+        x_d = hold_off_distance(ke[K_XD], ke[K_STANDOFF], st[_VAR_X])
+        ke[K_HOLD_XD] = x_d
+        seg_t = math.nan   # (a law with its own x_d: the journal takes the tick after it)
     thrust_on = ke[K_THRUST_ON] != 0.0
-    code, flags, e_x, e_psi, e_z, e_ydot, _, _ = looked_control_tick(
-        mbuf, mst, mk, t, ke[K_TAU0], u, v, w, r, phi, theta, psi, ke[K_LEVER_X],
-        x, psi, z, phi, theta, u, v, w, r, ke[K_XD], ke[K_ZD], ke[K_PSID], ke[K_YDOTD], work,
-        law, ke[K_DT], tau_out, seg, t, thrust_on)
+    if looked:
+        code, flags, e_x, e_psi, e_z, e_ydot, _, _ = looked_control_tick(
+            mbuf, mst, mk, t, ke[K_TAU0], u, v, w, r, phi, theta, psi, ke[K_LEVER_X],
+            x, psi, z, phi, theta, u, v, w, r, x_d, ke[K_ZD], ke[K_PSID], ke[K_YDOTD], work,
+            law, ke[K_DT], tau_out, seg, seg_t, thrust_on)
+    else:
+        code = 0
+        flags, e_x, e_psi, e_z, e_ydot, _, _ = control_tick(
+            x, psi, z, phi, theta, u, v, w, r, x_d, ke[K_ZD], ke[K_PSID], ke[K_YDOTD], work,
+            law, ke[K_DT], tau_out, seg, seg_t, thrust_on)
     if code != 0:
         ke[K_LOOK_CODE] = code
         return BREAK_LOOK
+    if hold:
+        e_x = x - ke[K_XD]   # (the errors against the operator's x_d: ControlLaws._follow_took)
     ke[K_E_X], ke[K_E_PSI], ke[K_E_Z], ke[K_E_YDOT], ke[K_FLAGS] = e_x, e_psi, e_z, e_ydot, flags
     if flags != 0 or not thrust_sent(tau_out, thrust_on):
         for i in range(4):
             ke[K_LAW_TAU + i] = tau_out[i]
         return BREAK_LAW
+    if hold:   # the journal's tick (TuningJournal.on_tick: the errors, the thrust sent)
+        segment_update(seg, t, e_x, math.degrees(e_psi), e_z, e_ydot, tau_out, False)
     # 5. the tick's end: what it sent, its loop period, the journal's time (Engine.tick)
     k = int(ke[K_TICKS])
     per[k % PERIOD_RING] = t - ke[K_LAST_T]
@@ -295,6 +328,10 @@ def _quiet_after_health(st, mbuf, mst, mk, work, law, seg, ke, per, t, tau_out, 
     rec_out[5], rec_out[6], rec_out[7], rec_out[8] = tau_out[0], tau_out[1], tau_out[2], tau_out[3]
     return QUIET
 
+
+#: the compiled quiet tick itself (check_kernel probes and compiles this one, whatever the
+#: module's name is bound to)
+_QUIET_TICK_NB = quiet_tick_nb
 
 _dvl_sample = slot_maker(DvlSample)
 _gyro_sample = slot_maker(GyroSample)
@@ -363,6 +400,12 @@ def kernel_current(ke: np.ndarray) -> bool:
     return ke[K_STAMP] == STAMP
 
 
+def _stale() -> None:
+    raise RuntimeError("a compiled quiet tick made from other sources ran on the engine's kit "
+                       "(a numba cache older than core/engine/stretch.py or its callees: a "
+                       "driver's cached loop; clear the __pycache__ folders)")
+
+
 #: whether this process's :func:`quiet_tick_nb` was checked against :data:`STAMP`
 _KERNEL_CHECKED: list = []
 
@@ -380,12 +423,12 @@ def check_kernel(kit: tuple) -> None:
     ke = kit[8]
     for attempt in range(2):
         ke[K_STAMP], ke[K_PROBE] = 0.0, 1.0
-        quiet_tick_nb(kit, np.zeros((1, ROW_COLUMNS)), 0, -math.inf, np.zeros(4), np.zeros(9))
+        _QUIET_TICK_NB(kit, np.zeros((1, ROW_COLUMNS)), 0, -math.inf, np.zeros(4), np.zeros(9))
         ke[K_PROBE] = 0.0
         if ke[K_STAMP] == STAMP:
             _KERNEL_CHECKED.append(True)
             return
-        quiet_tick_nb.recompile()
+        _QUIET_TICK_NB.recompile()
     raise RuntimeError("core.engine.stretch.quiet_tick_nb: its compiled code is not today's "
                        "sources' (clear the numba cache: the __pycache__ folders)")
 
@@ -405,6 +448,8 @@ class Stretch:
     _kit: tuple | None = None
     _kit_c0 = 0.0
     _kit_calm = None
+    #: the stretch's law (:meth:`_stretch_law`)
+    _kit_law: tuple | None = None
     #: the kit's calls and ticks already made into objects (end_stretch)
     _kit_seen = 0.0
     _kit_synced = 0
@@ -438,15 +483,16 @@ class Stretch:
         if (not on or calm is None or self.recorder is not None or self._last_tick_t is None
                 or not (self.calm_ticks and self.steady_ticks)):
             return None
-        ms = self.mode_state
         looks = calm.looks
-        if (self.control_laws[ms.mode] != "_follow" or len(looks) != 1
-                or looks[0][0] != "watch_surge"):
+        if looks and (len(looks) != 1 or looks[0][0] != "watch_surge"):
             return None
         try:
             if CALM_KEY(self) != calm.key:
                 return None
         except (TypeError, ValueError):
+            return None
+        law = self._stretch_law()
+        if law is None:
             return None
         if (self.link is not self._report_link or self._report_to is not None
                 or self.sonar_beams or not self.frame_id or self._sat_since is not None
@@ -485,14 +531,52 @@ class Stretch:
                                                           nav_t["depth"])
         ke[K_HEALTH_T], ke[K_HEALTH_S], ke[K_DVL_FRESH] = self._health_t, HEALTH_CHECK_S, DVL_FRESH_S
         ke[K_LEVER_X] = float(f.lever_arm[0])
-        ke[K_XD], ke[K_ZD], ke[K_PSID], ke[K_YDOTD] = sp.x_d, sp.z_d, sp.psi_d, sp.ydot_d
+        ke[K_XD], ke[K_PSID], ke[K_YDOTD] = sp.x_d, sp.psi_d, law[0]
+        ke[K_ZD] = sp.z_d if law[4] is None else law[4]
+        ke[K_HOLD], ke[K_STANDOFF] = (1.0 if law[3] else 0.0), self.config.min_standoff_m
+        ke[K_NO_LOOK] = 0.0 if looks else 1.0
         ke[K_DT], ke[K_THRUST_ON] = self.config.period_s, 1.0
         ke[K_GATE], ke[K_RATE] = fu.depth_gate_m, fu.depth_rate_max_mps
         ke[K_LAST_T] = self._last_tick_t
         ke[K_TAU0:K_TAU3 + 1] = self.tau
-        self._kit, self._kit_c0, self._kit_calm = kit, _perf_counter(), calm
+        self._kit, self._kit_c0, self._kit_calm, self._kit_law = kit, _perf_counter(), calm, law
         self._kit_seen, self._kit_synced = 0.0, 0
         return kit
+
+    def _stretch_law(self) -> tuple | None:
+        """The law a quiet tick of this mode flies, eqs. 7-8 on the estimate with an
+        along-wall speed constant through a calm: (ydot_d for the compiled law, m/s;
+        ``ydot_d_in_force`` as the Python law sets it; the ``ydot_d`` ``_follow`` is called
+        with, None for the setpoint's; whether it holds off the last known wall on dead
+        reckoning, ``LostWall._hold_off``; its z_d, None for the setpoint's), or None (no
+        quiet tick in this mode). SERVOING and CORNER (``_follow``: the setpoint's ydot_d),
+        WALL END (``_law_wall_end``: :meth:`_wall_end_speed`, of the fix path's findings,
+        the setpoint and the configuration: the calm's key), TOO NEAR without an evasion
+        (``_law_too_near``: 0; on dead reckoning the hold-off), LOST WALL (``_law_hold_off``)
+        and the lost-wall FAILSAFE's "hold" and "surface" (``_law_failsafe``: z_d 0)."""
+        name = self.control_laws[self.mode_state.mode]
+        cls = type(self)
+        if name == "_follow" and cls._follow is ControlLaws._follow:
+            yd = self.follower.setpoint.ydot_d
+            return yd, yd, None, False, None
+        if cls._follow is not ControlLaws._follow:
+            return None
+        if name == "_law_wall_end" and cls._law_wall_end is ControlLaws._law_wall_end:
+            yd = self._wall_end_speed()
+            return yd, float(yd), yd, False, None
+        hold_ok = cls._hold_off is ControlLaws._hold_off
+        if (name == "_law_too_near" and cls._law_too_near is ControlLaws._law_too_near
+                and self.mode_state.evasion is None):
+            if not self._on_dead_reckoning:
+                return 0.0, 0.0, 0.0, False, None
+            return (0.0, 0.0, 0.0, True, None) if hold_ok else None
+        if name == "_law_hold_off" and cls._law_hold_off is ControlLaws._law_hold_off and hold_ok:
+            return 0.0, 0.0, 0.0, True, None
+        fs = self.mode_state.failsafe
+        if (name == "_law_failsafe" and cls._law_failsafe is ControlLaws._law_failsafe
+                and hold_ok and fs.keep_clear == "hold"):
+            return 0.0, 0.0, 0.0, True, (0.0 if fs.action == "surface" else None)
+        return None
 
     def stretch_bound(self, t: float) -> int:
         """How many ticks from ``t`` (s, the next tick's time) on the stretch may run before
@@ -522,8 +606,10 @@ class Stretch:
             return
         ke = kit[8].tolist()
         fu = self.fusion
-        # the intake's objects (also of a broken tick's intake: its stage goes on from them)
         seen = self._kit_seen
+        if (ke[K_CALLS] > seen or ke[K_TICKS] > self._kit_synced) and ke[K_STAMP] != STAMP:
+            _stale()
+        # the intake's objects (also of a broken tick's intake: its stage goes on from them)
         if ke[K_CALLS] > seen:
             self._kit_seen = ke[K_CALLS]
             last = kit[9].tolist()
@@ -575,7 +661,7 @@ class Stretch:
         self.errors = {"e_x": ke[K_E_X], "e_psi_deg": math.degrees(ke[K_E_PSI]),
                        "e_z": ke[K_E_Z], "e_ydot": ke[K_E_YDOT]}
         self.tau_raw, self.saturated, self.tau_i = f._tau_raw, _UNSATURATED, f._f_I
-        self.ydot_d_in_force = f.setpoint.ydot_d
+        self.ydot_d_in_force = self._kit_law[1]
         self.tuning._seg.t_last = t
 
     def finish_tick(self, code: int, rows: np.ndarray, m: int) -> np.ndarray:
@@ -587,6 +673,8 @@ class Stretch:
         if kit is None:
             raise RuntimeError("finish_tick: no stretch under way (stretch_kit made none)")
         ke = kit[8]
+        if ke[K_STAMP] != STAMP:
+            _stale()
         t = float(ke[K_T])
         c0 = _perf_counter()
         fu = self.fusion
@@ -631,7 +719,9 @@ class Stretch:
             self._look = None
             self._ladder(t, est, None)
             return self._tick_after_ladder(t, est, (), (), c0)
-        # within _follow (the calm held, its look left to the law; the thrust on: the kit's)
+        # within the law's look (the calm held: the ladder left the look to the law or ran
+        # it as its one tick look, the same monitor's step before the same law; the thrust
+        # on: the kit's)
         self._journal_t, self._thrust_on = t, True
         if code == BREAK_LOOK:
             look = self._surge_look(t, est)   # (the arguments the compiled step had)
@@ -643,7 +733,10 @@ class Stretch:
         e_x, e_psi, e_z, e_ydot = ke[K_E_X:K_E_YDOT + 1].tolist()
         out = (np.array(ke[K_LAW_TAU:K_LAW_TAU + 4]), f._tau_raw, SATURATION_FLAGS[int(ke[K_FLAGS])],
                None, None, e_x, e_psi, e_z, e_ydot, f._f_I)
-        return self._tick_law(t, est, self._follow_took, (out, est, None, None, kit[7]), (),
+        hold = self._kit_law[3]   # (the hold-off: its own x_d, the journal's tick after it)
+        return self._tick_law(t, est, self._follow_took,
+                              (out, est, float(ke[K_HOLD_XD]) if hold else None,
+                               self._kit_law[2], None if hold else kit[7]), (),
                               (), c0)
 
     def quiet_tick(self, rows: np.ndarray, m: int) -> bool:
