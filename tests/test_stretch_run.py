@@ -220,3 +220,10 @@ def test_compiled_loop_is_todays_sources():
     assert stretch_mod.LOOP_STAMP == stretch_mod._sources_stamp(stretch_mod._LOOP_SOURCES)
     assert {"core.engine.stretch", "core.fusion", "sim.simulator", "sim.sensors",
             "sim.dynamics"} <= set(stretch_mod._LOOP_SOURCES)
+
+
+def test_recorded_run_ticks_one_by_one(tmp_path):
+    """A recorded run has every tick in its recording: no stretch (the per-tick path whole)."""
+    s = run_scenario(load_scenario("paper-calm"), 3, 3.0, record=str(tmp_path / "r.mcap"),
+                     keep_series=False, stretch=True)["summary"]
+    assert s["stretch"]["share"] == 0.0 and s["stretch"]["python_ticks"] == {"no stretch": s["ticks"]}

@@ -483,7 +483,9 @@ def _run(scenario: Any, seed: int | None, duration: float | None, record: str | 
     warm_engine(engine, WARM_PARTS if fidelity == "image" else ("follower", "surge_monitor"))
     w0, c0 = time.perf_counter(), time.process_time()
     try:
-        ticks = run_lockstep(engine, link, dur, on_tick, stretch, stretch_stats)
+        # (a recorded or an identification run: every tick per tick, from the start)
+        ticks = run_lockstep(engine, link, dur, on_tick,
+                             stretch if rec is None and ident_ticks is None else False, stretch_stats)
     finally:
         wall_time = time.perf_counter() - w0
         cpu_time = time.process_time() - c0
