@@ -63,6 +63,10 @@ STRETCH_MAX = 500
 RECORD_COLUMNS = ("t", "x_est", "x_d", "psi_est", "psi_d_deg", "z_est", "z_d", "ydot_est",
                   "ydot_d", "ydot_d_in_force", "X", "Y", "Z", "N") + tuple(f"state{i}" for i in range(12))
 RECORD_WIDTH = len(RECORD_COLUMNS)
+#: after this many ticks in a row that a kit or the simulator's bound refused (a scanning
+#: sonar's run, a long mode that is no quiet one), the next as many run per tick without asking
+#: (each ask costs ~10-20 us of Python; skipping one is always exact: the per-tick path)
+IDLE_TICKS = 50
 #: the sensors' rows one control period may write at most (sim.sensors' _ROW layout, 8 floats)
 ROWS_PER_TICK = 64
 ROW_WIDTH = 8
@@ -300,6 +304,8 @@ def _run(engine: Any, link: Any, kits: _Kits, n: int, period: float,
     sp = np.full(4, np.nan)
     python, breaks = st.python, st.breaks
     k = 0
+    idle = wait = 0     # the ticks refused in a row; those left to run without asking
+    why_idle = ""
 
     def per_tick(why: str) -> None:
         advance(period)
@@ -308,7 +314,19 @@ def _run(engine: Any, link: Any, kits: _Kits, n: int, period: float,
             on_tick(engine)
         python[why] = python.get(why, 0) + 1
 
+    def refused(why: str) -> None:
+        nonlocal idle, wait, why_idle
+        per_tick(why)
+        idle += 1
+        if idle >= IDLE_TICKS:
+            idle, wait, why_idle = 0, IDLE_TICKS, why
+
     while k < n:
+        if wait:
+            per_tick(why_idle)
+            wait -= 1
+            k += 1
+            continue
         room = n - k
         if room_of is not None:
             room = min(room, int(room_of(engine, sp)))
@@ -318,17 +336,17 @@ def _run(engine: Any, link: Any, kits: _Kits, n: int, period: float,
             continue
         bound = min(room, STRETCH_MAX, int(link.stretch_bound(period)))
         if bound < 1:
-            per_tick("sim bound")
+            refused("sim bound")
             k += 1
             continue
         ek = engine.stretch_kit()
         if ek is None:
-            per_tick("engine kit")
+            refused("engine kit")
             k += 1
             continue
         sk = link.stretch_kit(period, bound)
         if sk is None:
-            per_tick("sim kit")
+            refused("sim kit")
             k += 1
             continue
         if loop is not None:
@@ -338,6 +356,7 @@ def _run(engine: Any, link: Any, kits: _Kits, n: int, period: float,
         else:
             _python_loop(kits, sk, ek, rows, bound, tau, rec, sp, recs, out, state)
         j, code, m, _ = out.tolist()
+        idle = 0
         link.note_stretch(sk)         # the simulator's Python state and the link's health
         if j:                         # the quiet ticks' objects: the engine's and the run's
             if code <= 0 or code == SEND_BROKE:   # (Engine.finish_tick ends it itself first)

@@ -227,3 +227,25 @@ def test_recorded_run_ticks_one_by_one(tmp_path):
     s = run_scenario(load_scenario("paper-calm"), 3, 3.0, record=str(tmp_path / "r.mcap"),
                      keep_series=False, stretch=True)["summary"]
     assert s["stretch"]["share"] == 0.0 and s["stretch"]["python_ticks"] == {"no stretch": s["ticks"]}
+
+
+def test_scanning_sonar_run_same_and_asked_seldom():
+    """A scanning sonar's run (the BlueROV2's Ping360: beam by beam, no kit of the
+    simulator's) is the per-tick run, and after a second of refusals the driver asks for a
+    stretch only once a second."""
+    s = fly_both(load_scenario("bluerov2-wall"), 2, 10.0, "image", min_share=0.0)
+    st = s["stretch"]
+    assert st["share"] == 0.0 and st["python_ticks"]["sim bound"] == s["ticks"] - 1
+
+
+def test_refused_stretches_asked_seldom(monkeypatch):
+    """After IDLE_TICKS refusals in a row the next IDLE_TICKS ticks run without asking."""
+    from sim.link import SimLink
+    asked = []
+    monkeypatch.setattr(SimLink, "stretch_bound", lambda self, period: asked.append(1) or 0)
+    s = run_scenario(load_scenario("paper-calm"), 3, 10.0, keep_series=False, fidelity="fix",
+                     stretch=True)["summary"]
+    n = s["ticks"] - 1                  # (the run's first tick: no bound asked)
+    assert s["stretch"]["python_ticks"]["sim bound"] == n
+    idle = stretch_mod.IDLE_TICKS      # asked for IDLE ticks, then not for IDLE, in turn
+    assert len(asked) == sum(1 for i in range(n) if (i // idle) % 2 == 0) < 0.6 * n
