@@ -64,8 +64,9 @@ RECORD_COLUMNS = ("t", "x_est", "x_d", "psi_est", "psi_d_deg", "z_est", "z_d", "
                   "ydot_d", "ydot_d_in_force", "X", "Y", "Z", "N") + tuple(f"state{i}" for i in range(12))
 RECORD_WIDTH = len(RECORD_COLUMNS)
 #: after this many ticks in a row that a kit or the simulator's bound refused (a scanning
-#: sonar's run, a long mode that is no quiet one), the next as many run per tick without asking
-#: (each ask costs ~10-20 us of Python; skipping one is always exact: the per-tick path)
+#: sonar's run, a long mode that is no quiet one), a stretch is asked for once every as many
+#: ticks until one runs (each ask costs ~10-20 us of Python; a tick not asked is always exact:
+#: the per-tick path)
 IDLE_TICKS = 50
 #: the sensors' rows one control period may write at most (sim.sensors' _ROW layout, 8 floats)
 ROWS_PER_TICK = 64
@@ -318,8 +319,8 @@ def _run(engine: Any, link: Any, kits: _Kits, n: int, period: float,
         nonlocal idle, wait, why_idle
         per_tick(why)
         idle += 1
-        if idle >= IDLE_TICKS:
-            idle, wait, why_idle = 0, IDLE_TICKS, why
+        if idle >= IDLE_TICKS:   # (until a stretch runs: one ask every IDLE_TICKS ticks)
+            wait, why_idle = IDLE_TICKS - 1, why
 
     while k < n:
         if wait:

@@ -239,7 +239,7 @@ def test_scanning_sonar_run_same_and_asked_seldom():
 
 
 def test_refused_stretches_asked_seldom(monkeypatch):
-    """After IDLE_TICKS refusals in a row the next IDLE_TICKS ticks run without asking."""
+    """After IDLE_TICKS refusals in a row a stretch is asked for once every IDLE_TICKS ticks."""
     from sim.link import SimLink
     asked = []
     monkeypatch.setattr(SimLink, "stretch_bound", lambda self, period: asked.append(1) or 0)
@@ -247,5 +247,5 @@ def test_refused_stretches_asked_seldom(monkeypatch):
                      stretch=True)["summary"]
     n = s["ticks"] - 1                  # (the run's first tick: no bound asked)
     assert s["stretch"]["python_ticks"]["sim bound"] == n
-    idle = stretch_mod.IDLE_TICKS      # asked for IDLE ticks, then not for IDLE, in turn
-    assert len(asked) == sum(1 for i in range(n) if (i // idle) % 2 == 0) < 0.6 * n
+    idle = stretch_mod.IDLE_TICKS      # every tick of the first IDLE, then one in IDLE
+    assert len(asked) == idle + (n - idle) // idle < 0.2 * n
