@@ -63,9 +63,8 @@ STRETCH_MAX = 500
 RECORD_COLUMNS = ("t", "x_est", "x_d", "psi_est", "psi_d_deg", "z_est", "z_d", "ydot_est",
                   "ydot_d", "ydot_d_in_force", "X", "Y", "Z", "N") + tuple(f"state{i}" for i in range(12))
 RECORD_WIDTH = len(RECORD_COLUMNS)
-#: after this many ticks in a row that a kit or the simulator's bound refused (a scanning
-#: sonar's run, a long mode that is no quiet one), a stretch is asked for once every as many
-#: ticks until one runs (each ask costs ~10-20 us of Python; a tick not asked is always exact:
+#: after this many ticks in a row that the simulator's bound or kit refused (a scanning
+#: sonar's run: never a kit), a stretch is asked for once every as many ticks until one runs (each ask costs ~10-20 us of Python; a tick not asked is always exact:
 #: the per-tick path)
 IDLE_TICKS = 50
 #: the sensors' rows one control period may write at most (sim.sensors' _ROW layout, 8 floats)
@@ -342,7 +341,8 @@ def _run(engine: Any, link: Any, kits: _Kits, n: int, period: float,
             continue
         ek = engine.stretch_kit()
         if ek is None:
-            refused("engine kit")
+            per_tick("engine kit")     # (cheap to ask, and its refusals end at any tick)
+            idle = 0                   # (the simulator's bound allowed one)
             k += 1
             continue
         sk = link.stretch_kit(period, bound)
