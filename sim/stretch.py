@@ -1,0 +1,388 @@
+"""THE STRETCH: a lockstep run's steady ticks between events run as compiled calls.
+
+A lockstep run (:func:`core.clock.run_lockstep`) does per tick ``link.advance(period)``,
+``engine.tick()`` and the run's ``on_tick(engine)``, ~110 Python calls a tick. Between events
+almost every tick is quiet: no sonar frame captured or delivered, no health check, no mode
+change, nothing saturated. :func:`run_lockstep` here runs such ticks as *stretches*, each tick
+three compiled calls on arrays, with no Python object made:
+
+    m = sim_tick_nb(SK, rows)                          # the simulator's control period
+    code = quiet_tick_nb(EK, rows, m, t, tau, rec)     # the engine's quiet tick from its rows
+    send_tau_nb(SK, tau)                               # the command for the next period
+    the run's record of the tick (t, the estimate, tau, the state) into the stretch's block
+
+and the Python objects (samples, the estimate, stats, the run's records) are made at the
+stretch's end (``SimLink.note_stretch``, ``Engine.end_stretch``, the run's ``on_stretch``).
+
+**The contract** (docs/PERFORMANCE.md "The stretch (session 13)"): every kit call either
+completes its tick exactly as the Python path would, or returns a code and the Python path
+finishes the tick: the simulator's (``m < 0``) having changed nothing, so the driver runs
+``link.advance`` + ``engine.tick`` + ``on_tick`` for that tick; the engine's (``code > 0``) at
+a stage boundary, so the driver hands the tick's rows to the link as sample objects
+(``SimLink.hand_rows``) and ``Engine.finish_tick`` completes the tick. Every JSON field but
+the timing ones and every series value are then those of the per-tick path
+(tests/test_stretch_run.py runs both).
+
+A stretch's length is bounded before it starts, in Python, by the events known ahead: the
+simulator's (``SimLink.stretch_bound``: the next sonar capture or delivery, a fault's next
+change), the run's (``on_tick.stretch_room``: the schedule's next item, the block flush, the
+series' end) and the run's end. The engine's events known ahead (``Engine.stretch_bound``: the
+health check at 4 Hz, the calm's ``until``) do not bound it: its compiled tick checks them
+itself and breaks there at its ladder's stage (``BREAK_CALM``), so that tick's intake and
+estimate are done compiled and ``Engine.finish_tick`` does only the ladder on: cheaper than a
+whole per-tick tick (paper-calm at fix fidelity: 0.289 against 0.316 s CPU for 60 s). A stretch is used only where it is exact: the kits say None (a
+recorder, an ident, an open tuning segment, ...) and a run whose ``on_tick`` cannot take a
+stretch's records gets none.
+
+The switch: ``SONARSERVO_STRETCH=0`` in the environment (or ``stretch=False``) runs the
+per-tick path, :func:`core.clock.run_lockstep`, unchanged.
+"""
+from __future__ import annotations
+
+import os
+import sys
+import zlib
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+import numpy as np
+from numba import njit
+
+from core.clock import run_lockstep as run_per_tick
+from core.engine.stretch import _SOURCES as _QUIET_SOURCES, quiet_tick_nb
+from core.link import make_safe
+from sim.simulator import SK_BUF, kit_time_nb, send_tau_nb, sim_tick_nb
+
+#: the environment variable that turns stretches off ("0") for every run of the process
+STRETCH_ENV = "SONARSERVO_STRETCH"
+#: the longest stretch, ticks (its records' block; the run's block flush bounds it too)
+STRETCH_MAX = 500
+#: a stretch tick's record: the floats the run's ``on_tick`` puts a tick (sim.experiments.run:
+#: the engine's values in its ENGINE_COLUMNS' order, then the simulator's state eta, nu), the
+#: setpoint's four the run's (``on_tick.stretch_room(engine, sp)`` writes them)
+RECORD_COLUMNS = ("t", "x_est", "x_d", "psi_est", "psi_d_deg", "z_est", "z_d", "ydot_est",
+                  "ydot_d", "ydot_d_in_force", "X", "Y", "Z", "N") + tuple(f"state{i}" for i in range(12))
+RECORD_WIDTH = len(RECORD_COLUMNS)
+#: after this many ticks in a row that the simulator's bound or kit refused (a scanning
+#: sonar's run: never a kit), a stretch is asked for once every as many ticks until one runs (each ask costs ~10-20 us of Python; a tick not asked is always exact:
+#: the per-tick path)
+IDLE_TICKS = 50
+#: the sensors' rows one control period may write at most (sim.sensors' _ROW layout, 8 floats)
+ROWS_PER_TICK = 64
+ROW_WIDTH = 8
+
+
+def stretch_enabled(stretch: bool | None = None) -> bool:
+    """Whether a run uses stretches: ``stretch`` if given, else not when the environment's
+    :data:`STRETCH_ENV` is "0"."""
+    if stretch is not None:
+        return bool(stretch)
+    return os.environ.get(STRETCH_ENV, "1").strip() != "0"
+
+
+@dataclass
+class StretchStats:
+    """What a run's ticks did: how many ran in stretches, and why the others did not.
+
+    ``python`` counts the ticks run the per-tick way by the reason no stretch ran then
+    ("engine kit": the engine gave none, e.g. a mode that is no quiet one or its first tick
+    after a frame; "sim bound": the simulator's next event is this tick, a sonar capture or
+    delivery; "sim kit": the simulator gave none; "run": the run's schedule item, block flush
+    or first tick is this tick; "fault": a fault is on or its re-arm window open; "break": a
+    stretch's tick a kit gave back, finished in Python). ``breaks`` counts those by the kit's
+    code ("engine 3": core.engine.stretch.BREAK_CALM, the health check or a watch; "engine 5":
+    BREAK_LAW, a saturated axis; "sim -1": sim.simulator.SIM_SONAR ...; "send": the command
+    the simulator's send_tau_nb refused)."""
+
+    ticks: int = 0
+    stretched: int = 0
+    stretches: int = 0
+    python: dict = field(default_factory=dict)
+    breaks: dict = field(default_factory=dict)
+
+    def as_json(self) -> dict:
+        """The run's JSON ``stretch`` field (timing-like: not compared between the paths)."""
+        return {"share": self.stretched / self.ticks if self.ticks else 0.0,
+                "ticks": self.stretched, "stretches": self.stretches,
+                "python_ticks": dict(sorted(self.python.items())),
+                "breaks": dict(sorted(self.breaks.items()))}
+
+
+class _Kits:
+    """The engine's and simulator's kit calls (:mod:`core.engine.stretch`,
+    :mod:`sim.simulator`): ``ok`` False where the engine or the link has no kit (every tick
+    per tick). ``loop`` is :func:`stretch_loop_nb`, the stretch's ticks in one compiled call;
+    kits of Python functions (tests) leave it None and go through :func:`_python_loop`."""
+
+    def __init__(self, engine: Any, link: Any) -> None:
+        self.ok = hasattr(engine, "stretch_kit") and hasattr(link, "stretch_kit")
+        self.quiet_tick_nb, self.sim_tick_nb, self.send_tau_nb = quiet_tick_nb, sim_tick_nb, send_tau_nb
+        self.kit_time_nb = kit_time_nb
+        self.loop = stretch_loop_nb
+
+
+#: the outcome of a stretch's loop (``out``, int64): the ticks done, the code that broke it (0:
+#: none, the bound reached; < 0 the simulator's; > 0 the engine's; :data:`SEND_BROKE`: the
+#: command's), the broken tick's rows, the loop's :data:`LOOP_STAMP` as compiled
+OUT_TICKS, OUT_CODE, OUT_ROWS, OUT_STAMP = range(4)
+
+#: the sources :func:`stretch_loop_nb` is compiled from (its own file and its callees': the
+#: engine's quiet tick's, core.engine.stretch._SOURCES, and the simulator's kit's). numba keys
+#: a cached function on its own file only, so a cached loop made before one of the others
+#: changed would run their old code: the loop writes the stamp it was compiled with
+#: (``out[OUT_STAMP]``, a constant frozen at compilation) and the first stretch of a process
+#: probes it, compiling the loop again when it is another's (:func:`_check_loop`)
+_LOOP_SOURCES = ("sim.stretch", "sim.simulator", "sim.dynamics", "sim.sensors", "sim.waves",
+                 "sim.world") + tuple(_QUIET_SOURCES)
+
+
+def _sources_stamp(names: tuple) -> int:
+    crc = 0
+    for name in names:
+        with open(sys.modules[name].__file__, "rb") as fh:
+            crc = zlib.crc32(fh.read(), crc)
+    return crc
+
+
+LOOP_STAMP = _sources_stamp(_LOOP_SOURCES)
+#: the code of a command the simulator's ``send_tau_nb`` did not take (its tick is done: its
+#: command goes through ``SimLink.send_tau``)
+SEND_BROKE = 1 << 20
+
+
+@njit(cache=True)
+def _record(r, t, rec, sp, state):  # pragma: no cover - compiled
+    """A stretch tick's record ``r`` (:data:`RECORD_COLUMNS`) from its time ``t``, the engine's
+    ``rec`` (core.engine.stretch.quiet_tick_nb's rec_out: x, psi, z, ydot, the along-wall
+    speed in force (NaN: None), tau (4)), the setpoint's ``sp`` (x_d, psi_d_deg, z_d, ydot_d)
+    and the simulator's ``state`` (its first 12: eta, nu)."""
+    r[0] = t
+    r[1] = rec[0]
+    r[2] = sp[0]
+    r[3] = rec[1]
+    r[4] = sp[1]
+    r[5] = rec[2]
+    r[6] = sp[2]
+    r[7] = rec[3]
+    r[8] = sp[3]
+    yd = rec[4]
+    r[9] = sp[3] if yd != yd else yd
+    for i in range(4):
+        r[10 + i] = rec[5 + i]
+    for i in range(12):
+        r[14 + i] = state[i]
+
+
+@njit(cache=True)
+def stretch_loop_nb(sk, ek, rows, bound, tau, rec, sp, recs, out):  # pragma: no cover - compiled
+    """A stretch's ticks, at most ``bound``: per tick the simulator's period (``sim_tick_nb``),
+    the engine's quiet tick from its rows (``quiet_tick_nb``) and its command (``send_tau_nb``),
+    and the run's record of the tick into ``recs[j]`` (:func:`_record`: the simulator's state
+    from its kit's buffer ``sk[SK_BUF][0:12]``). Stops at the first code (``out``: :data:`OUT_TICKS`,
+    :data:`OUT_CODE`, :data:`OUT_ROWS`). One call a stretch: numba calls the kits' compiled
+    functions directly, their tuples of arrays unboxed once."""
+    buf = sk[SK_BUF]
+    out[3] = LOOP_STAMP                 # (OUT_STAMP: the constant as compiled)
+    for j in range(bound):
+        m = sim_tick_nb(sk, rows)
+        if m < 0:
+            out[0], out[1], out[2] = j, m, 0
+            return
+        t = kit_time_nb(sk)
+        c = quiet_tick_nb(ek, rows, m, t, tau, rec)
+        if c != 0:
+            out[0], out[1], out[2] = j, c, m
+            return
+        s = send_tau_nb(sk, tau)
+        _record(recs[j], t, rec, sp, buf)
+        if s != 0:
+            out[0], out[1], out[2] = j + 1, SEND_BROKE, 0
+            return
+    out[0], out[1], out[2] = bound, 0, 0
+
+
+#: whether this process's :func:`stretch_loop_nb` was probed against :data:`LOOP_STAMP`
+_LOOP_CHECKED: list = []
+
+
+def _check_loop(sk: Any, ek: Any, rows: np.ndarray, tau: np.ndarray, rec: np.ndarray,
+                sp: np.ndarray, recs: np.ndarray, out: np.ndarray) -> None:
+    """Probe :func:`stretch_loop_nb` with no tick to run (``bound`` 0: it only writes its
+    outcome and stamp) on the kits' types; compiled again from today's sources when its
+    stamp is another's (a stale numba cache).
+
+    Raises
+    ------
+    RuntimeError
+        If even a fresh compilation does not stamp :data:`LOOP_STAMP`.
+    """
+    for _ in range(2):
+        out[OUT_STAMP] = -1
+        stretch_loop_nb(sk, ek, rows, 0, tau, rec, sp, recs, out)
+        if out[OUT_STAMP] == LOOP_STAMP:
+            _LOOP_CHECKED.append(True)
+            return
+        stretch_loop_nb.recompile()
+    raise RuntimeError("sim.stretch.stretch_loop_nb: its compiled code is not today's sources' "
+                       "(clear the numba cache: the __pycache__ folders)")
+
+
+def _python_loop(kits: _Kits, sk: Any, ek: Any, rows: np.ndarray, bound: int, tau: np.ndarray,
+                 rec: np.ndarray, sp: np.ndarray, recs: np.ndarray, out: np.ndarray,
+                 state: np.ndarray) -> None:
+    """:func:`stretch_loop_nb`'s loop in Python over the kits' calls (a kit of Python
+    functions: tests/test_stretch_run.py)."""
+    sim_tick_nb, quiet_tick_nb, send_tau_nb, now = (kits.sim_tick_nb, kits.quiet_tick_nb,
+                                                    kits.send_tau_nb, kits.kit_time_nb)
+    record = _record.py_func
+    for j in range(bound):
+        m = sim_tick_nb(sk, rows)
+        if m < 0:
+            out[:3] = (j, m, 0)
+            return
+        t = now(sk)
+        c = quiet_tick_nb(ek, rows, m, t, tau, rec)
+        if c:
+            out[:3] = (j, c, m)
+            return
+        s = send_tau_nb(sk, tau)
+        record(recs[j], t, rec, sp, state)
+        if s:
+            out[:3] = (j + 1, SEND_BROKE, 0)
+            return
+    out[:3] = (bound, 0, 0)
+
+
+def run_lockstep(engine: Any, simlink: Any, duration: float,
+                 on_tick: Callable[[Any], None] | None = None, stretch: bool | None = None,
+                 stats: StretchStats | None = None) -> int:
+    """Run ``duration`` seconds of simulated time in lockstep, in stretches where they are exact.
+
+    The same run as :func:`core.clock.run_lockstep` (its parameters and return), every result
+    to the bit. ``on_tick`` is called after each tick run the per-tick way; a stretch's ticks
+    are handed to ``on_tick.on_stretch(records)`` (:data:`RECORD_COLUMNS`, one row a tick) at
+    its end, and ``on_tick.stretch_room(engine, sp)`` bounds a stretch (ticks it may run from
+    now: the run's events; it writes the setpoint's four floats of the records into ``sp``);
+    an ``on_tick`` without both gets no stretch. ``stretch``: None =
+    :func:`stretch_enabled`'s answer. ``stats``: filled with the ticks' share in stretches
+    and the reasons of the others (:class:`StretchStats`).
+    """
+    kits = _Kits(engine, simlink) if stretch_enabled(stretch) else None
+    hooks_ok = on_tick is None or (hasattr(on_tick, "on_stretch") and hasattr(on_tick, "stretch_room"))
+    if kits is None or not kits.ok or not hooks_ok:
+        n = run_per_tick(engine, simlink, duration, on_tick)
+        if stats is not None:
+            stats.ticks += n
+            stats.python["no stretch"] = stats.python.get("no stretch", 0) + n
+        return n
+    if not (isinstance(duration, (int, float)) and duration >= 0):
+        raise ValueError(f"duration: {duration!r} must be a non-negative number of seconds")
+    period = engine.config.period_s
+    n = int(round(duration / period))
+    st = stats if stats is not None else StretchStats()
+    try:
+        _run(engine, simlink, kits, n, period, on_tick, st)
+    except BaseException:
+        make_safe(simlink)   # as the per-tick loop: no thrust command left in force
+        raise
+    return n
+
+
+def _run(engine: Any, link: Any, kits: _Kits, n: int, period: float,
+         on_tick: Any, st: StretchStats) -> None:
+    """The loop: stretches where the kits and the run allow, the per-tick path between."""
+    advance, tick = link.advance, engine.tick
+    loop = kits.loop
+    room_of = on_tick.stretch_room if on_tick is not None else None
+    on_stretch = on_tick.on_stretch if on_tick is not None else None
+    state = link.sim.state_view
+    rows = np.empty((ROWS_PER_TICK, ROW_WIDTH))
+    recs = np.empty((STRETCH_MAX, RECORD_WIDTH))
+    out = np.zeros(4, dtype=np.int64)
+    tau = np.zeros(4)
+    rec = np.zeros(9)
+    sp = np.full(4, np.nan)
+    python, breaks = st.python, st.breaks
+    k = 0
+    idle = wait = 0     # the ticks refused in a row; those left to run without asking
+    why_idle = ""
+
+    def per_tick(why: str) -> None:
+        advance(period)
+        tick()
+        if on_tick is not None:
+            on_tick(engine)
+        python[why] = python.get(why, 0) + 1
+
+    def refused(why: str) -> None:
+        nonlocal idle, wait, why_idle
+        per_tick(why)
+        idle += 1
+        if idle >= IDLE_TICKS:   # (until a stretch runs: one ask every IDLE_TICKS ticks)
+            wait, why_idle = IDLE_TICKS - 1, why
+
+    while k < n:
+        if wait:
+            per_tick(why_idle)
+            wait -= 1
+            k += 1
+            continue
+        room = n - k
+        if room_of is not None:
+            room = min(room, int(room_of(engine, sp)))
+        if room < 1:
+            per_tick("run" if room == 0 else "fault")
+            k += 1
+            continue
+        bound = min(room, STRETCH_MAX, int(link.stretch_bound(period)))
+        if bound < 1:
+            refused("sim bound")
+            k += 1
+            continue
+        ek = engine.stretch_kit()
+        if ek is None:
+            per_tick("engine kit")     # (cheap to ask, and its refusals end at any tick)
+            idle = 0                   # (the simulator's bound allowed one)
+            k += 1
+            continue
+        sk = link.stretch_kit(period, bound)
+        if sk is None:
+            refused("sim kit")
+            k += 1
+            continue
+        if loop is not None:
+            if not _LOOP_CHECKED:
+                _check_loop(sk, ek, rows, tau, rec, sp, recs, out)
+            loop(sk, ek, rows, bound, tau, rec, sp, recs, out)
+        else:
+            _python_loop(kits, sk, ek, rows, bound, tau, rec, sp, recs, out, state)
+        j, code, m, _ = out.tolist()
+        idle = 0
+        link.note_stretch(sk)         # the simulator's Python state and the link's health
+        if j:                         # the quiet ticks' objects: the engine's and the run's
+            if code <= 0 or code == SEND_BROKE:   # (Engine.finish_tick ends it itself first)
+                engine.end_stretch()
+            if on_stretch is not None:
+                on_stretch(recs[:j])
+            st.stretches += 1
+            st.stretched += j
+            k += j
+        if code == 0:
+            continue
+        key = f"sim {code}" if code < 0 else ("send" if code == SEND_BROKE else f"engine {code}")
+        breaks[key] = breaks.get(key, 0) + 1
+        if code < 0:                  # the simulator's period not done: the tick per tick
+            per_tick("break")
+            k += 1
+        elif code == SEND_BROKE:      # the tick done but its command: the link's Python
+            try:
+                link.send_tau(engine.tau)
+            except Exception as exc:  # (as Engine.tick's send)
+                engine._link_error(f"send_tau failed: {exc}")
+        else:                         # the engine stopped at a stage: Python finishes the tick
+            engine.finish_tick(code, rows, m)
+            if on_tick is not None:
+                on_tick(engine)
+            python["break"] = python.get("break", 0) + 1
+            k += 1
+    st.ticks += n

@@ -1,0 +1,251 @@
+"""THE STRETCH (sim.stretch): a run's steady ticks run as compiled stretches give the per-tick
+path's results to the bit: every JSON field but the timing ones (and ``stretch``, which says
+how many ticks ran in stretches) and the series, element for element, and the modes.
+
+Each run is flown twice, ``stretch=False`` (core.clock.run_lockstep's per-tick path) and
+``stretch=True``: paper-calm and paper-waves (a current and waves) at fix and image fidelity, a
+run of the campaign's draw with a fault, a run to a wall's end with a schedule item, and the
+calibrate scenario's schedule of setpoint and gain changes.
+"""
+from __future__ import annotations
+
+import math
+import tomllib
+
+import numpy as np
+import pytest
+
+import sim.stretch as stretch_mod
+from sim.experiments import campaign
+from sim.experiments.run import run_scenario
+from sim.scenario import BUILTINS, load_scenario, parse_scenario
+
+#: the summary's fields that differ between the two paths: the timing ones and ``stretch``
+TIMING = {"wall_time_s", "realtime_factor", "cpu_time_s", "realtime_factor_cpu", "stretch"}
+
+
+def _same(a, b) -> bool:
+    """JSON-like values equal, NaN equal to NaN."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        return a.keys() == b.keys() and all(_same(a[k], b[k]) for k in a)
+    if isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)):
+        return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b))
+    if isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b):
+        return True
+    return type(a) is type(b) and a == b
+
+
+def fly_both(sc, seed=None, duration=None, fidelity="fix", min_share=0.7):
+    """The run both ways; asserts they agree, and that at least ``min_share`` of the
+    stretched run's ticks ran in stretches; returns the stretched run's summary."""
+    a = run_scenario(sc, seed, duration, keep_series=True, fidelity=fidelity, stretch=False)
+    b = run_scenario(sc, seed, duration, keep_series=True, fidelity=fidelity, stretch=True)
+    sa, sb = a["summary"], b["summary"]
+    differ = [k for k in sa.keys() | sb.keys() if k not in TIMING and not _same(sa.get(k), sb.get(k))]
+    assert not differ, f"fields differ with stretches: {differ}"
+    assert a["series"].shape == b["series"].shape
+    np.testing.assert_array_equal(a["series"], b["series"])    # NaN == NaN, else bit for bit
+    assert a["modes"] == b["modes"]
+    assert sa["stretch"]["share"] == 0.0 and sa["stretch"]["python_ticks"] == {"no stretch": sa["ticks"]}
+    st = sb["stretch"]
+    assert st["ticks"] + sum(st["python_ticks"].values()) == sb["ticks"]
+    assert st["share"] >= min_share, st
+    return sb
+
+
+@pytest.mark.parametrize("fidelity", ["fix", "image"])
+def test_paper_calm_same_with_stretches(fidelity):
+    s = fly_both(load_scenario("paper-calm"), 3, 30.0, fidelity)
+    assert s["final_mode"] == "SERVOING"
+
+
+@pytest.mark.parametrize("fidelity", ["fix", "image"])
+def test_paper_waves_same_with_stretches(fidelity):
+    s = fly_both(load_scenario("paper-waves"), 1, 30.0, fidelity)
+    assert s["final_mode"] == "SERVOING"
+
+
+def _campaign_run_with(kind: str) -> str:
+    """The first run of the paper-waves campaign (seed 1) whose draw injects ``kind``."""
+    base = BUILTINS["paper-waves"]
+    for i in range(400):
+        text = campaign.run_text(base, "paper-waves", 1, i, 80.0, fault_probability=1.0,
+                                 sonar_loss_in_current=0.0)
+        faults = tomllib.loads(text).get("faults", [])
+        if faults and faults[-1]["kind"] == kind:
+            return text
+    raise AssertionError(f"no {kind} fault in 400 draws")
+
+
+@pytest.mark.parametrize("kind", ["thruster", "dvl_lock_loss"])
+def test_campaign_fault_run_same_with_stretches(kind):
+    text = _campaign_run_with(kind)
+    s = fly_both(parse_scenario(text, "run", "campaign run"), min_share=0.5)
+    assert s["faults"] is not None
+    assert s["stretch"]["python_ticks"]["fault"] >= 0.5 * 50    # (the fault's window: per tick)
+
+
+def test_wall_end_and_schedule_same_with_stretches():
+    """A faster wall-end (0.3 m/s along its 30 m wall): it reaches the end and holds there,
+    its schedule item (x_d 3.0 -> 2.5 m) applied on the way."""
+    text = (BUILTINS["wall-end"].replace("duration_s = 560.0", "duration_s = 80.0")
+            .replace("settle_s = 40.0", "settle_s = 10.0").replace("ydot_d = 0.05", "ydot_d = 0.3")
+            .replace("t_s = 200.0", "t_s = 15.0"))
+    s = fly_both(parse_scenario(text, "wall-end-fast", "test"), 1, min_share=0.5)
+    assert "WALL END" in [m[1] for m in s["mode_changes"]]
+    assert s["stretch"]["python_ticks"]["run"] >= 2    # (its first tick, its schedule item's)
+
+
+def test_calibrate_schedule_same_with_stretches():
+    """The calibrate scenario's timed setpoint and gain changes, its first 60 s."""
+    sc = load_scenario("calibrate")
+    s = fly_both(sc, 1, 60.0)
+    assert s["ticks"] == 3000
+
+
+class _AlwaysBreaks:
+    """Kits that give every tick back (the contract's first case): the simulator's call
+    changes nothing and returns -1, so every tick runs the per-tick way."""
+
+    def __init__(self, engine, link):
+        self.ok, self.loop = True, None
+        self.calls = 0
+        engine.stretch_kit = lambda: "EK"
+        link.stretch_kit = lambda period, periods: "SK"
+        link.stretch_bound = lambda period: 10 ** 6
+        link.note_stretch = lambda sk: None
+        self.kit_time_nb = lambda sk: link.now()
+
+        def sim_tick_nb(sk, rows):
+            self.calls += 1
+            return -1
+        self.sim_tick_nb = sim_tick_nb
+        self.quiet_tick_nb = self.send_tau_nb = None
+
+
+def test_kits_that_always_break_give_todays_run(monkeypatch):
+    made = []
+
+    def kits(engine, link):
+        made.append(_AlwaysBreaks(engine, link))
+        return made[-1]
+    a = run_scenario(load_scenario("paper-waves"), 2, 10.0, keep_series=True, fidelity="fix",
+                     stretch=False)
+    monkeypatch.setattr(stretch_mod, "_Kits", kits)
+    b = run_scenario(load_scenario("paper-waves"), 2, 10.0, keep_series=True, fidelity="fix",
+                     stretch=True)
+    sa, sb = a["summary"], b["summary"]
+    assert [k for k in sa if k not in TIMING and not _same(sa[k], sb[k])] == []
+    np.testing.assert_array_equal(a["series"], b["series"])
+    st = sb["stretch"]
+    # every tick but those the run kept (its block flushes) was offered and given back
+    assert st["share"] == 0.0 and st["breaks"]["sim -1"] == made[0].calls > 400
+    assert st["python_ticks"]["break"] + st["python_ticks"].get("run", 0) == 500
+
+
+def test_switch_off_by_environment(monkeypatch):
+    monkeypatch.setenv(stretch_mod.STRETCH_ENV, "0")
+    assert not stretch_mod.stretch_enabled()
+    assert stretch_mod.stretch_enabled(True)
+    monkeypatch.setenv(stretch_mod.STRETCH_ENV, "1")
+    assert stretch_mod.stretch_enabled()
+    assert not stretch_mod.stretch_enabled(False)
+
+
+class _PythonKits:
+    """Kits whose calls are the per-tick path itself (``link.advance`` as the simulator's
+    call, ``engine.tick`` as the engine's, giving back every tick that changed the mode, took
+    a frame or saturated an axis): the driver's and the run's side of a stretch (its bounds,
+    its records taken by ``on_stretch``, the block flushed where a stretch ends one) tested
+    apart from the compiled kits."""
+
+    def __init__(self, engine, link):
+        self.ok, self.loop = True, None
+        period = engine.config.period_s
+        engine.stretch_kit = lambda: "EK"
+        engine.end_stretch = lambda: None
+        engine.finish_tick = lambda code, rows, m: None
+        link.stretch_kit = lambda period, periods: "SK"
+        link.stretch_bound = lambda p: 37            # (not a divisor of the block's 500)
+        link.note_stretch = lambda sk: None
+        self.kit_time_nb = lambda sk: link.now()
+
+        def sim_tick_nb(sk, rows):
+            link.advance(period)
+            return 0
+
+        def quiet_tick_nb(ek, rows, m, t, tau, rec):
+            was = (engine.mode, engine.fixes_accepted, engine.frame_id)
+            engine.tick()
+            if (engine.mode, engine.fixes_accepted, engine.frame_id) != was or engine.saturated.any():
+                return 9
+            est, yd = engine.estimate, engine.ydot_d_in_force
+            rec[:] = (est.x, est.psi, est.z, est.ydot, math.nan if yd is None else yd, *engine.tau)
+            return 0
+        self.sim_tick_nb, self.quiet_tick_nb = sim_tick_nb, quiet_tick_nb
+        self.send_tau_nb = lambda sk, tau: None
+
+
+@pytest.mark.parametrize("name, seed, duration", [("paper-waves", 1, 30.0), ("calibrate", 1, 60.0)])
+def test_stretch_records_taken_as_each_tick(monkeypatch, name, seed, duration):
+    sc = load_scenario(name)
+    a = run_scenario(sc, seed, duration, keep_series=True, fidelity="fix", stretch=False)
+    monkeypatch.setattr(stretch_mod, "_Kits", _PythonKits)
+    b = run_scenario(sc, seed, duration, keep_series=True, fidelity="fix", stretch=True)
+    sa, sb = a["summary"], b["summary"]
+    assert [k for k in sa if k not in TIMING and not _same(sa[k], sb[k])] == []
+    np.testing.assert_array_equal(a["series"], b["series"])
+    assert a["modes"] == b["modes"]
+    st = sb["stretch"]
+    assert st["share"] > 0.8 and st["stretches"] >= sb["ticks"] // 37
+    assert st["ticks"] + sum(st["python_ticks"].values()) == sb["ticks"]
+
+
+def test_stretch_record_is_the_runs_tick_record():
+    """A stretch tick's record has the columns of the run's per-tick record, in its order
+    (its engine values, psi in rad as the engine gives it, then the state)."""
+    from sim.experiments.run import CSV_COLUMNS, ENGINE_COLUMNS
+    series = CSV_COLUMNS[:1] + CSV_COLUMNS[2:]      # (the series: CSV_COLUMNS without mode)
+    engine = [series[i].replace("psi_est_deg", "psi_est") for i in ENGINE_COLUMNS]
+    assert list(stretch_mod.RECORD_COLUMNS[:14]) == engine
+    assert stretch_mod.RECORD_WIDTH == len(ENGINE_COLUMNS) + 12
+
+
+def test_compiled_loop_is_todays_sources():
+    """The driver's compiled loop stamps the sources it was compiled from (its callees' files
+    too, which numba's cache does not key on); a run's first stretch probes it."""
+    run_scenario(load_scenario("paper-calm"), 3, 5.0, keep_series=False, fidelity="fix",
+                 stretch=True)
+    assert stretch_mod._LOOP_CHECKED
+    assert stretch_mod.LOOP_STAMP == stretch_mod._sources_stamp(stretch_mod._LOOP_SOURCES)
+    assert {"core.engine.stretch", "core.fusion", "sim.simulator", "sim.sensors",
+            "sim.dynamics"} <= set(stretch_mod._LOOP_SOURCES)
+
+
+def test_recorded_run_ticks_one_by_one(tmp_path):
+    """A recorded run has every tick in its recording: no stretch (the per-tick path whole)."""
+    s = run_scenario(load_scenario("paper-calm"), 3, 3.0, record=str(tmp_path / "r.mcap"),
+                     keep_series=False, stretch=True)["summary"]
+    assert s["stretch"]["share"] == 0.0 and s["stretch"]["python_ticks"] == {"no stretch": s["ticks"]}
+
+
+def test_scanning_sonar_run_same_and_asked_seldom():
+    """A scanning sonar's run (the BlueROV2's Ping360: beam by beam, no kit of the
+    simulator's) is the per-tick run, and after a second of refusals the driver asks for a
+    stretch only once a second."""
+    s = fly_both(load_scenario("bluerov2-wall"), 2, 10.0, "image", min_share=0.0)
+    st = s["stretch"]
+    assert st["share"] == 0.0 and st["python_ticks"]["sim bound"] == s["ticks"] - 1
+
+
+def test_refused_stretches_asked_seldom(monkeypatch):
+    """After IDLE_TICKS refusals in a row a stretch is asked for once every IDLE_TICKS ticks."""
+    from sim.link import SimLink
+    asked = []
+    monkeypatch.setattr(SimLink, "stretch_bound", lambda self, period: asked.append(1) or 0)
+    s = run_scenario(load_scenario("paper-calm"), 3, 10.0, keep_series=False, fidelity="fix",
+                     stretch=True)["summary"]
+    n = s["ticks"] - 1                  # (the run's first tick: no bound asked)
+    assert s["stretch"]["python_ticks"]["sim bound"] == n
+    idle = stretch_mod.IDLE_TICKS      # every tick of the first IDLE, then one in IDLE
+    assert len(asked) == idle + (n - idle) // idle < 0.2 * n
