@@ -254,3 +254,19 @@ def test_a_stale_compiled_tick_is_refused_not_made_into_objects():
     ke[stretch.K_STAMP] = 0.0
     with pytest.raises(RuntimeError, match="other sources"):
         eng.end_stretch()
+
+
+def test_link_disarmed_and_armed_again_between_quiet_ticks_stays_disarmed_with_zero_thrust():
+    # the autopilot disarms for four ticks in the waves' current, then reports armed again
+    # (no operator arm): the per-tick ladder sees the link's arm change in the calm's key and
+    # goes DISARMED, "the operator must arm again"; a kit reused across the change must not
+    # keep flying (the kit is handed out only while the calm's key holds)
+    def disarm(eng):
+        eng.link.sim.disarm()
+
+    def arm(eng):
+        eng.link.sim.arm()
+
+    _, n, eng = assert_same_flight("paper-waves", 12.0, at={400: disarm, 404: arm})
+    assert eng.mode == "DISARMED" and not eng.armed
+    assert np.all(eng.tau == 0.0)

@@ -456,6 +456,23 @@ class Stretch:
     #: the kit's own arrays (its figures, the last rows, the periods), made once an engine
     _kit_arrays: tuple | None = None
 
+    def _kit_inputs_hold(self, calm) -> bool:
+        """What a kit needs of the engine's event inputs, checked whenever a kit is handed
+        out (made or reused): no recorder, the calm's key (``CALM_KEY``: the mode, its
+        reason, the operator's arm and the link's, ...) as the calm was built on, the same
+        link with no report hook, the tick's thrust on (``_thrust_is_on``: armed, a mode
+        that flies). The per-tick ladder checks the key every tick; a kit's ticks cannot
+        (the link's arm is read in Python), so every kit handed out is checked here."""
+        if self.recorder is not None:
+            return False
+        try:
+            if CALM_KEY(self) != calm.key:
+                return False
+        except (TypeError, ValueError):
+            return False
+        return (self.link is self._report_link and self._report_to is None
+                and self._thrust_is_on())
+
     def stretch_kit(self) -> tuple | None:
         """The kit for :func:`quiet_tick_nb` from the engine as its last tick left it, or
         None when the next tick cannot be quiet (the module docstring's list: no calm, a
@@ -469,9 +486,11 @@ class Stretch:
         calm = self._calm
         kit = self._kit
         if kit is not None:
-            if on and calm is self._kit_calm and self.recorder is None:
-                # (no Python tick since it was made, nor a command: the same calm) and the
-                # same arrays (none replaced between ticks: a restore, a test's hand)
+            if on and calm is self._kit_calm and self._kit_inputs_hold(calm):
+                # (no Python tick since it was made, nor a command: the same calm; the
+                # event inputs as the calm's, the link's arm among them: a disarm between
+                # quiet ticks drops the kit) and the same arrays (none replaced between
+                # ticks: a restore, a test's hand)
                 fu, mon, f = self.fusion, self.surge_monitor, self.follower
                 seg = self.tuning._seg
                 if (kit[1] is fu._ring and kit[0] is fu._st and kit[2] is mon._buf
@@ -486,17 +505,13 @@ class Stretch:
         looks = calm.looks
         if looks and (len(looks) != 1 or looks[0][0] != "watch_surge"):
             return None
-        try:
-            if CALM_KEY(self) != calm.key:
-                return None
-        except (TypeError, ValueError):
+        if not self._kit_inputs_hold(calm):
             return None
         law = self._stretch_law()
         if law is None:
             return None
-        if (self.link is not self._report_link or self._report_to is not None
-                or self.sonar_beams or not self.frame_id or self._sat_since is not None
-                or self.saturated is not _UNSATURATED or not self._thrust_is_on()):
+        if (self.sonar_beams or not self.frame_id or self._sat_since is not None
+                or self.saturated is not _UNSATURATED):
             return None
         fu, nav_t = self.fusion, self._nav_t
         if (fu._depth_refused_since is not None or len(nav_t) != 3 or "dvl" not in nav_t
