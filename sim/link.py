@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import math
 from itertools import chain as _chain, repeat as _repeat
-from operator import attrgetter, gt as _gt
+from operator import attrgetter, gt as _gt, le as _le
 
 import numpy as np
 from numba import njit
@@ -56,6 +56,8 @@ _TIMES_CAP = 512
 #: cuts the window's old times: until it is asked the rows are widened to hold every time,
 #: :meth:`SimLink._grow`)
 _UNCOUNTED_MAX = 1000
+#: nothing to count (:meth:`SimLink._count` with no batch waiting: the rates and ages only)
+_NO_TIMES, _NO_DEVICES = np.zeros(0), np.zeros(0, np.intp)
 
 
 @njit(cache=True, error_model="numpy")
@@ -359,6 +361,13 @@ class SimLink:
         whatever its ``t``). The batches are taken before they are counted: one that raises
         is not counted again."""
         uncounted, tau_times = self._uncounted, self._tau_times
+        if not uncounted and not tau_times:   # (a stretch's health check: its log counted)
+            if now == now:
+                span = min(window_s, now) if now > 0 else 0.0
+                self._held = count_times_nb(_NO_TIMES, _NO_DEVICES, self._times_buf,
+                                            self._rows, self._newest, True, now - window_s,
+                                            now, span, self._rate_age)
+            return
         items = list(_chain(*uncounted)) if len(uncounted) != 1 else uncounted[0]
         n, m = len(items), len(tau_times)
         dev = np.fromiter(_chain(map(_DEVICE_INDEX.__getitem__, map(type, items)),
@@ -459,9 +468,7 @@ class SimLink:
     def health(self) -> dict[str, LinkHealth]:
         """Per device: rate over the last ``window_s`` (by measurement time), age of the
         newest sample, stale flag; plus "thrusters" (rate and age of commands)."""
-        self._collect()
-        now = self.sim.t
-        self._count(now, self.window_s)
+        now = self._measure()
         rates, ages = self._rate_age.tolist()
         stale_s, faults, closed = self.stale_s, self.faults, self._closed
         detail = "closed" if closed else ""
@@ -477,6 +484,40 @@ class SimLink:
                 age > stale_s[name], not (closed or unplugged),
                 detail or ("unplugged" if unplugged else ""))
         return out
+
+    def health_ok(self) -> bool | None:
+        """The link's health judged without its :class:`~core.messages.LinkHealth` objects
+        (the engine's 4 Hz check, ``core.engine.watchdog.Watchdog._link_problem``): True when
+        :meth:`health` would report every device fresh (``not age_s > stale_s``, its age a
+        number) and connected (the link open, no device unplugged by the fault injector), so
+        that the caller need not ask for the objects; False when one is not (ask
+        :meth:`health` for them); None when :meth:`health` is not this class's own (a
+        subclass's or an instance's: ask it). The samples are collected and counted and the
+        window cut exactly as :meth:`health` does it (a :meth:`health` after it, at the same
+        time, finds the same figures).
+
+        Raises
+        ------
+        Exception
+            What :meth:`health` would raise counting the samples."""
+        if type(self).health is not SimLink.health or "health" in self.__dict__:
+            return None
+        now = self._measure()
+        if self._closed:
+            return False
+        faults = self.faults
+        if faults is not None and any(faults.disconnected(name, now) for name in DEVICES):
+            return False
+        stale_s = self.stale_s
+        return all(map(_le, self._rate_age[1].tolist(), map(stale_s.__getitem__, DEVICES)))
+
+    def _measure(self) -> float:
+        """The samples collected and every time counted, each device's rate and age over
+        ``window_s`` measured now (:meth:`health`, :meth:`health_ok`). Returns now, s."""
+        self._collect()
+        now = self.sim.t
+        self._count(now, self.window_s)
+        return now
 
     def close(self) -> None:
         """Disarm (zero thrust) and stop delivering samples."""

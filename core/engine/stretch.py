@@ -400,6 +400,11 @@ def kernel_current(ke: np.ndarray) -> bool:
     return ke[K_STAMP] == STAMP
 
 
+#: the resumed quiet tick's thrust and record in :meth:`Stretch.finish_tick` (read from the
+#: kit by end_stretch, not from these)
+_TAU_SCRATCH, _REC_SCRATCH = np.empty(4), np.empty(9)
+
+
 def _stale() -> None:
     raise RuntimeError("a compiled quiet tick made from other sources ran on the engine's kit "
                        "(a numba cache older than core/engine/stretch.py or its callees: a "
@@ -677,19 +682,13 @@ class Stretch:
             _stale()
         t = float(ke[K_T])
         c0 = _perf_counter()
-        fu = self.fusion
         link_problem = None
         if code != BREAK_HEALTH:
             self.end_stretch()
         else:   # ModeLadder._update_mode's health check, in Python (it reads no intake object)
-            self.t = t   # (its alerts stamped with the tick's time)
-            self._health_t = t
-            link_problem = self._link_problem(t)
-            ke[K_HEALTH_T] = t
+            link_problem = self._health_break(t, ke)
             if link_problem is None:   # the tick goes on compiled from the calm
-                ke[K_RESUME] = 1.0
-                tau = np.empty(4)
-                code = quiet_tick_nb(kit, rows, m, t, tau, np.empty(9))
+                code = quiet_tick_nb(kit, rows, m, t, _TAU_SCRATCH, _REC_SCRATCH)
                 if code == QUIET:   # (the kit stays the stretch's)
                     self.end_stretch()
                     try:
@@ -698,6 +697,55 @@ class Stretch:
                         self._link_error(f"send_tau failed: {exc}")
                     return self.tau
             self.end_stretch()   # (the tick's look or law may have run: go on from there)
+        return self._finish_from(code, rows, m, t, c0, link_problem)
+
+    def _health_break(self, t: float, ke: np.ndarray) -> str | None:
+        """The health check of the tick at ``t`` that :func:`quiet_tick_nb` broke with
+        :data:`BREAK_HEALTH` (``ModeLadder._update_mode``'s, in Python: it reads no intake
+        object; its alerts stamped with the tick's time): its finding, None when the link
+        has no problem, and then the kit set to go on compiled from the calm (the next
+        :func:`quiet_tick_nb` call on the same rows)."""
+        self.t = t
+        self._health_t = t
+        link_problem = self._link_problem(t)
+        ke[K_HEALTH_T] = t
+        if link_problem is None:
+            ke[K_RESUME] = 1.0
+        return link_problem
+
+    def stretch_health(self, rows: np.ndarray, m: int) -> bool:
+        """A driver's cheaper :meth:`finish_tick` of a tick :func:`quiet_tick_nb` broke with
+        :data:`BREAK_HEALTH` (the link's health up to date with the stretch's rows, as for
+        finish_tick): the health check run (:meth:`_health_break`) and, when it finds no
+        link problem, True with nothing else done, no object made: the caller calls
+        :func:`quiet_tick_nb` again on the same rows and time (the tick goes on compiled from
+        the calm, its code and thrust as any quiet tick's: 0 and the command to send, or a
+        later stage for :meth:`finish_tick`) and its stretch goes on. With a link problem the
+        tick is finished in Python (the ladder walks on it, the thrust sent through the
+        link, the kit dropped, as :meth:`finish_tick` does it) and False. A stale device's
+        alert is raised either way (once)."""
+        kit = self._kit
+        if kit is None:
+            raise RuntimeError("stretch_health: no stretch under way (stretch_kit made none)")
+        ke = kit[8]
+        if ke[K_STAMP] != STAMP:
+            _stale()
+        t = float(ke[K_T])
+        c0 = _perf_counter()
+        link_problem = self._health_break(t, ke)
+        if link_problem is None:
+            return True
+        self.end_stretch()
+        self._finish_from(BREAK_HEALTH, rows, m, t, c0, link_problem)
+        return False
+
+    def _finish_from(self, code: int, rows: np.ndarray, m: int, t: float, c0: float,
+                     link_problem: str | None) -> np.ndarray:
+        """:meth:`finish_tick` after the stretch's objects were made: the kit dropped, the
+        tick done in Python from its stage ``code``. Returns tau (4,)."""
+        kit = self._kit
+        ke = kit[8]
+        fu = self.fusion
         self._kit = None
         self._tick_clock(t)
         if code == BREAK_HEALTH:   # a link problem: the ladder walks on it

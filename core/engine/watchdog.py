@@ -23,6 +23,11 @@ def _age_from(last: float | None, armed_t: float | None) -> float | None:
     return last if armed_t is None or (last is not None and not armed_t > last) else armed_t
 
 
+def _is_link_key(key: str) -> bool:
+    """A stale alert's key of a link device (``"link:<device>"``), not a navigation one's."""
+    return key.startswith("link:")
+
+
 class Watchdog:
     """The engine's watchdog (a part of :class:`core.engine.Engine`)."""
 
@@ -43,8 +48,28 @@ class Watchdog:
         return None
 
     def _link_problem(self, t: float) -> str | None:
+        """The link's health check (the ladder's, at 4 Hz): an alert for each device newly
+        stale (once, until it is fresh again), the reason ``"link down: <device>"`` once a
+        device has been disconnected for ``link_down_timeout_s``, else None.
+
+        A link that judges its health itself (``health_ok()``: True when every device is
+        fresh and connected, the simulated link's, :meth:`sim.link.SimLink.health_ok`) is
+        asked that first while no device of its is alerted stale nor down: True, and the
+        check's finding is None with nothing to change, without the per-device objects of
+        ``health()``; else (False or None) ``health()`` is read as always. A wrapper that
+        hands on another link's ``health_ok`` (``__getattr__``) is read by ``health()``."""
+        link = self.link
+        quick = getattr(link, "health_ok", None)
+        if (quick is not None and not self._down_since
+                and getattr(quick, "__self__", None) is link
+                and not any(map(_is_link_key, self._stale_alerted))):
+            try:
+                if quick():
+                    return None
+            except Exception as exc:  # (what health() would raise: counted once)
+                return f"link health unavailable: {exc}"
         try:
-            health = self.link.health()
+            health = link.health()
         except Exception as exc:  # a broken link must not stop the loop
             return f"link health unavailable: {exc}"
         for name, h in health.items():
