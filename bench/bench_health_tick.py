@@ -6,13 +6,19 @@ them, from a Python loop over the kits' compiled calls: ``sim_tick_nb``, ``quiet
 engine's ``end_stretch``, then ``advance`` + ``Engine.tick`` in Python; at a tick the engine
 breaks, ``note_stretch`` and ``Engine.finish_tick``. Each health tick (the engine's break
 ``BREAK_HEALTH``) is timed on the thread's CPU clock from the break to the end of its
-``finish_tick`` (``note_stretch`` included), with its parts: ``Watchdog._link_problem``
-(the link's health judged) and ``Engine.end_stretch``.
+``finish_tick`` (``note_stretch`` included, but a sonar capture owed in the stretch that
+it renders: the stretch's, not the check's), with its parts: ``Watchdog._link_problem``
+(the link's health judged) and ``Engine.end_stretch``. With ``--resume`` the health tick
+goes on in its stretch instead (``note_stretch``, ``Engine.stretch_health``, the same rows'
+``quiet_tick_nb`` again, a new simulator kit and ``send_tau_nb``: no object made), timed
+from the break to its command sent.
 
-Run it against another tree's code by its path first on ``PYTHONPATH`` (this script reads
+Also the health check alone (``check_cpu``: ``_link_problem`` and ``health()`` called
+steadily) and the whole loop's CPU a tick (the flight of the best repeat). Run it against another
+tree's code by its path first on ``PYTHONPATH`` (this script reads
 only the interfaces both have):
 
-    PYTHONPATH=. .venv/bin/python bench/bench_health_tick.py --duration 60 --repeats 3
+    PYTHONPATH=. .venv/bin/python bench/bench_health_tick.py --duration 60 --repeats 3 [--resume]
 """
 from __future__ import annotations
 
@@ -28,10 +34,13 @@ from sim.simulator import kit_time_nb, send_tau_nb, sim_tick_nb
 from core.engine.stretch import quiet_tick_nb
 
 _cpu = time.thread_time
+#: the loop's own code: the tick finished inside it
+_DONE = 1 << 20
 
 
-def flight(name: str, seed: int, n: int) -> dict:
-    """One flight of ``n`` ticks in stretches: the health ticks' CPU and their parts, s."""
+def flight(name: str, seed: int, n: int, resume: bool = False) -> dict:
+    """One flight of ``n`` ticks in stretches: the health ticks' CPU and their parts, s
+    (``resume``: a health check with nothing found goes on in its stretch)."""
     _, link, cfg = build(load_scenario(name), seed, "fix")
     eng = Engine(link, cfg)
     eng.command({"op": "arm"})
@@ -54,11 +63,14 @@ def flight(name: str, seed: int, n: int) -> dict:
 
     wrap(eng, "_link_problem")
     wrap(eng, "end_stretch")
+    wrap(link.sim, "_capture")   # (a capture owed in the stretch, rendered at its end: not
+    parts["capture"] = 0.0       # the health check's; taken out of its figure)
     rows = np.zeros((64, 8))
     tau, rec = np.zeros(4), np.zeros(9)
     health = 0.0
     n_health = n_quiet = 0
     k = 0
+    c_flight = _cpu()
     while k < n:
         bound = min(n - k, int(link.stretch_bound(period)))
         ek = eng.stretch_kit() if bound >= 1 else None
@@ -77,7 +89,38 @@ def flight(name: str, seed: int, n: int) -> dict:
             if m < 0:
                 code = m
                 break
-            c = quiet_tick_nb(ek, rows, m, kit_time_nb(sk), tau, rec)
+            t = kit_time_nb(sk)
+            c = quiet_tick_nb(ek, rows, m, t, tau, rec)
+            if c == BREAK_HEALTH and resume:
+                inner["on"] = True
+                c0 = _cpu()
+                link.note_stretch(sk)
+                sk = None
+                if eng.stretch_health(rows, m):
+                    c = quiet_tick_nb(ek, rows, m, t, tau, rec)
+                    left = bound - j - 1
+                    if not c and left >= 1:
+                        sk = link.stretch_kit(period, left)
+                        if sk is not None:
+                            send_tau_nb(sk, tau)
+                            health += _cpu() - c0
+                            inner["on"] = False
+                            n_health += 1
+                            n_quiet -= 1   # (counted in j below, not a quiet tick)
+                            j += 1
+                            continue
+                    if c:
+                        eng.finish_tick(c, rows, m)
+                    else:
+                        eng.end_stretch()
+                        link.send_tau(eng.tau)
+                health += _cpu() - c0
+                inner["on"] = False
+                n_health += 1
+                n_quiet -= 1   # (counted in j below, not a quiet tick)
+                j += 1
+                code = _DONE
+                break
             if c:
                 code = c
                 break
@@ -85,6 +128,8 @@ def flight(name: str, seed: int, n: int) -> dict:
             j += 1
         n_quiet += j
         k += j
+        if code == _DONE:
+            continue
         if code == BREAK_HEALTH:
             inner["on"] = True
             c0 = _cpu()
@@ -105,7 +150,35 @@ def flight(name: str, seed: int, n: int) -> dict:
             link.advance(period)
             eng.tick()
             k += 1
-    return {"health": health, "n_health": n_health, "n_quiet": n_quiet, **parts}
+    c_flight = _cpu() - c_flight
+    return {"flight": c_flight, "health": health, "n_health": n_health, "n_quiet": n_quiet, **parts}
+
+
+def check_cpu(name: str, seed: int, calls: int = 2000, repeats: int = 5) -> dict:
+    """The health check alone, steady: after 4 s of flight, ``Watchdog._link_problem`` and
+    the link's ``health()`` (and ``health_ok()`` where the link has it) called ``calls``
+    times, each the best of ``repeats``, CPU us a call (nothing new to count between calls:
+    as in a stretch, whose log ``note_stretch`` counted)."""
+    _, link, cfg = build(load_scenario(name), seed, "fix")
+    eng = Engine(link, cfg)
+    eng.command({"op": "arm"})
+    for _ in range(200):
+        link.advance(cfg.period_s)
+        eng.tick()
+    t = eng.t
+    fns = {"_link_problem": lambda: eng._link_problem(t), "health()": link.health}
+    if hasattr(link, "health_ok"):
+        fns["health_ok()"] = link.health_ok
+    out = {}
+    for key, fn in fns.items():
+        best = float("inf")
+        for _ in range(repeats):
+            c0 = _cpu()
+            for _ in range(calls):
+                fn()
+            best = min(best, (_cpu() - c0) / calls)
+        out[key] = best * 1e6
+    return out
 
 
 def main() -> None:
@@ -114,21 +187,31 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=3)
     ap.add_argument("--duration", type=float, default=60.0)
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--resume", action="store_true",
+                    help="a health check that finds nothing goes on in its stretch "
+                         "(Engine.stretch_health)")
     a = ap.parse_args()
     n = int(round(a.duration * 50))
     flight(a.scenario, a.seed, 100)   # (the kernels loaded)
     best = None
     for _ in range(a.repeats):
-        f = flight(a.scenario, a.seed, n)
-        if best is None or f["health"] < best["health"]:
+        f = flight(a.scenario, a.seed, n, a.resume)
+        if best is None or f["health"] - f["capture"] < best["health"] - best["capture"]:
             best = f
+    steady = check_cpu(a.scenario, a.seed)
     h = max(1, best["n_health"])
-    print(f"{a.scenario} seed {a.seed}, {n} ticks at fix fidelity; best of {a.repeats}")
+    best["health"] -= best["capture"]
+    print(f"{a.scenario} seed {a.seed}, {n} ticks at fix fidelity; best of {a.repeats}"
+          + (" (--resume)" if a.resume else ""))
     print(f"  quiet ticks {best['n_quiet']}, health ticks {best['n_health']}")
-    print(f"  a health tick (note_stretch + finish_tick)  {best['health'] / h * 1e6:7.2f} us CPU")
+    print(f"  a health tick (from the break to its command) {best['health'] / h * 1e6:7.2f} us CPU")
     print(f"    of which _link_problem                   {best['link_problem'] / h * 1e6:7.2f} us")
     print(f"    of which end_stretch                     {best['end_stretch'] / h * 1e6:7.2f} us")
     print(f"  spread over every tick                      {best['health'] / n * 1e6:7.2f} us")
+    print("  the check alone, steady, a call: " + ", ".join(f"{k} {v:.2f} us"
+                                                        for k, v in steady.items()))
+    print(f"  the whole loop a tick (engine, simulator, the stretches' Python; the sonar's "
+          f"captures in it) {best['flight'] / n * 1e6:7.2f} us")
 
 
 if __name__ == "__main__":

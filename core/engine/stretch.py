@@ -62,7 +62,10 @@ a break ``finish_tick`` does not go on from. The driver: ``ek = engine.stretch_k
 ``code = quiet_tick_nb(ek, rows, m, t, tau, rec)`` (from a compiled loop), the command sent by
 the driver when 0; at the stretch's end ``engine.end_stretch()``; on a code, the link's
 health brought up to date, then ``engine.finish_tick(code, rows, m)`` (it sends the tick's
-thrust through the link, and leaves the engine's objects made).
+thrust through the link, and leaves the engine's objects made). At :data:`BREAK_HEALTH` a
+driver that goes on with its stretch calls ``engine.stretch_health(rows, m)`` instead: the
+check alone; True (nothing found), and ``quiet_tick_nb`` on the same rows and time goes on
+with the tick, no object made; False, and the tick was finished in Python as finish_tick does.
 
 Timing figures: the ``compute`` entries of a stretch's ticks are the stretch's wall time over
 its ticks (each tick the mean), its ``wall_period`` entries likewise (timing fields only).
