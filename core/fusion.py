@@ -1110,6 +1110,10 @@ class WallEstimator:
         return float(t) - self._fix_t
 
 
+#: the float64 machine epsilon (ConsistencyMonitor.alert's rounding bound)
+_EPS = float(np.finfo(float).eps)
+
+
 class ConsistencyMonitor:
     """Estimator consistency: the mean normalised innovation squared (NIS) of the last
     ``window`` fixes. For a consistent estimator the NIS of a 2-D innovation averages 2;
@@ -1158,8 +1162,24 @@ class ConsistencyMonitor:
 
     @property
     def alert(self) -> bool:
-        """True when the window is full and its mean NIS exceeds ``limit``."""
-        return len(self._nis) == self._nis.maxlen and self.mean > self.limit
+        """True when the window is full and its mean NIS (:attr:`mean`) exceeds ``limit``.
+
+        Decided on Python's running sum of the window where that is farther from ``n limit``
+        than the two sums can differ by rounding (each within ``(n - 1) eps sum|nis|`` of the
+        exact sum, the product and the division within an ``eps`` more), else on
+        :attr:`mean` itself: the same answer as ``mean > limit`` always, without numpy's
+        array and reduction (~1 against ~5 us) on the fixes far from the limit."""
+        nis = self._nis
+        n = len(nis)
+        if n != nis.maxlen:
+            return False
+        s, a = sum(nis), n * self.limit
+        tol = 4.0 * (n + 2) * _EPS * (sum(map(abs, nis)) + a)
+        if s - a > tol:
+            return True
+        if a - s > tol:
+            return False
+        return self.mean > self.limit   # (near the limit, or not finite: numpy's mean)
 
     def summary(self) -> dict:
         return {"nis_mean": self.mean, "window": self._nis.maxlen, "n": len(self._nis),
