@@ -573,6 +573,18 @@ def predicted_state(t: float, st: np.ndarray, ring: np.ndarray) -> tuple:
     return xa + f * (xb - xa), wrap_nb(psia + f * (psib - psia))
 
 
+@njit("UniTuple(float64, 4)(float64, float64[::1], float64[:, ::1])", cache=True)
+def prediction_state(t: float, st: np.ndarray, ring: np.ndarray) -> tuple:
+    """:meth:`WallEstimator.prediction_at`, compiled: :func:`predicted_state`'s (x, psi) at
+    ``t`` and the variance there (:func:`dead_reckoning_variance` of the time since the last
+    fix's capture, ``max(0, a)``, NaN taken as 0), in one call: (x, psi, P_x, P_psi)."""
+    x, psi = predicted_state(t, st, ring)
+    a = t - st[_FIX_T]
+    var_x, var_psi = dead_reckoning_variance((st[_FIX_VX], st[_FIX_VPSI]), st[_SIGMA_V],
+                                             st[_SIGMA_R], a if a > 0.0 else 0.0, st[_POWER])
+    return x, psi, var_x, var_psi
+
+
 # A recording's start state holds the history as tuples ``(t, (v1, r, phi, theta), x, psi,
 # xdot)`` (:attr:`WallEstimator._ticks`, made from the ring and back); one made before
 # session 9's plain tuples holds them as these named tuples, the same layout.
@@ -1104,6 +1116,12 @@ class WallEstimator:
         return dead_reckoning_variance((var_x, var_psi), sigma_v, sigma_r,
                                        a if a > 0.0 else 0.0,   # max(0, a) (NaN: 0)
                                        power)
+
+    def prediction_at(self, t: float) -> tuple[float, float, float, float]:
+        """:meth:`predicted_at` and :meth:`variance_at` at ``t`` in one compiled call
+        (:func:`prediction_state`): (x m, psi rad, P_x m^2, P_psi rad^2), the same floats as
+        the two give (a fix's judging at its capture time, ``Engine._process_frame``)."""
+        return prediction_state(float(t), self._st, self._ring)
 
     def fix_age(self, t: float) -> float:
         """Time since the capture of the last applied fix, s (inf if none)."""

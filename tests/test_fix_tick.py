@@ -49,3 +49,32 @@ def test_consistency_alert_far_from_the_limit_and_window_not_full():
         mon.add(v)
     with np.errstate(over="ignore"):
         assert mon.alert is (float(np.mean(np.array([1e308] * 4))) > 6.0)
+
+
+def _same(a, b):
+    return len(a) == len(b) and all(x == y or (math.isnan(x) and math.isnan(y)) for x, y in zip(a, b))
+
+
+def test_prediction_at_is_predicted_at_and_variance_at_bit_for_bit():
+    """One compiled call for the fix's judging: the prediction and its variance at a capture
+    time are the floats the two queries give, before any fix (NaN, inf), at a time before the
+    last fix's capture (no dead-reckoning time), inside the history and beyond its end."""
+    from core.fusion import WallEstimator
+    from tests.test_fusion import DT, feed, fix
+    est = WallEstimator(dr_sigma_v_mps=0.03, dr_sigma_r_deg_s=0.7)
+    checked = 0
+    for k in range(80):
+        t = k * DT
+        feed(est, t, 0.2 + 0.05 * math.sin(t), 0.1, 0.04 * math.cos(0.9 * t), w=0.01,
+             phi=0.03 * math.sin(2.0 * t), theta=-0.02 * math.cos(1.1 * t), z=1.0)
+        est.propagate(t)
+        if k in (10, 45):
+            assert est.on_fix(fix(t - 0.07, 2.5 - 0.01 * k, 0.05))
+        for tq in (t - 0.5, t - 0.13, t - 0.07, t, t + 0.04, t + 1.3):
+            got = est.prediction_at(tq)
+            want = (*est.predicted_at(tq), *est.variance_at(tq))
+            assert _same(got, want), (k, tq, got, want)
+            checked += 1
+    assert math.isnan(WallEstimator().prediction_at(1.0)[0])
+    assert WallEstimator().prediction_at(1.0)[2:] == (math.inf, math.inf)
+    assert checked == 480

@@ -434,12 +434,13 @@ class Engine(ModeLadder, ControlLaws, Perception, LostWall, Evasion, Ident, Watc
         image = type(fr) is SonarFrame
         mount = self.config.mount   # the vehicle's ranges and bearings (core.mount)
         fr = mount.correct(fr) if image else mount.correct_detection(fr)
-        pred = self.fusion.predicted_at(fr.t)
-        var = None
-        if pred is not None:
-            px, ppsi = float(pred[0]), float(pred[1])
-            pred = (px, ppsi) if math.isfinite(px) and math.isfinite(ppsi) else None
-            var = self.fusion.variance_at(fr.t) if pred is not None else None
+        # the prediction at the capture time and its variance (fusion's predicted_at and
+        # variance_at in one call); neither when the prediction is not finite
+        px, ppsi, var_x, var_psi = self.fusion.prediction_at(fr.t)
+        if math.isfinite(px) and math.isfinite(ppsi):
+            pred, var = (px, ppsi), (var_x, var_psi)
+        else:
+            pred = var = None
         try:
             fix = (self.detector.detect(fr, pred, var) if image
                    else self.detector.judge(fr, pred, var))
