@@ -137,8 +137,10 @@ class MountConfig:
     @property
     def identity(self) -> bool:
         """Nothing set: frames are used as they come."""
-        return (self.water_sound_speed() is None and self.range_scale == 1.0
-                and self.range_offset_m == 0.0 and self.yaw == 0.0)
+        # (the water's sound speed not known: neither it nor the temperature set,
+        # :meth:`water_sound_speed` None, read off the fields without the call)
+        return (self.range_scale == 1.0 and self.range_offset_m == 0.0 and self.yaw == 0.0
+                and self.sound_speed is None and self.temperature_c is None)
 
     def range_factor(self, head_sound_speed: float) -> float:
         """``s c / c_head``: a head range (converted at ``head_sound_speed``, m/s; 0 = not

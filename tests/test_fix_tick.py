@@ -78,3 +78,37 @@ def test_prediction_at_is_predicted_at_and_variance_at_bit_for_bit():
     assert math.isnan(WallEstimator().prediction_at(1.0)[0])
     assert WallEstimator().prediction_at(1.0)[2:] == (math.inf, math.inf)
     assert checked == 480
+
+
+def test_a_malformed_detection_in_a_wavy_run_is_rejected_with_its_alert_and_changes_nothing():
+    """At fix fidelity under waves (a disturbance), a detection whose inliers exceed its
+    points goes to the engine as the sonar's would: rejected with a one-line alert naming
+    its counts; the estimate, the last fix and the accepted count are untouched; the next
+    good detection is judged and taken as before."""
+    import dataclasses
+
+    from core.clock import run_lockstep
+    from core.engine import Engine
+    from core.messages import SonarDetection
+    from sim.scenario import build, load_scenario
+    sim, link, cfg = build(load_scenario("paper-waves"), 1, fidelity="fix")
+    eng = Engine(link, cfg)
+    eng.command({"op": "arm"})
+    run_lockstep(eng, link, 4.0)
+    assert eng.fixes_accepted > 0 and type(eng.last_fix.reason) is str
+    last, acc, rej = eng.last_fix, eng.fixes_accepted, eng.fixes_rejected
+    before = eng.fusion.prediction_at(eng.t)
+    bad = SonarDetection(t=eng.t - 0.05, x=2.5, psi=0.0, points=10, inliers=20)
+    eng._process_frame(bad)
+    assert eng.fixes_rejected == rej + 1 and eng.fixes_accepted == acc
+    assert eng.last_fix is last
+    assert _same(eng.fusion.prediction_at(eng.t), before)
+    text = eng.alerts[-1]["text"]
+    assert eng.alerts[-1]["level"] == "warning"
+    assert text.startswith(f"sonar frame at {bad.t:.2f} s rejected: detection at")
+    assert "points 10 and inliers 20" in text and "\n" not in text
+    good = dataclasses.replace(bad, x=float(before[0]), psi=float(before[1]), points=200,
+                               inliers=190, rms_m=0.01)
+    eng._process_frame(good)
+    assert eng.last_fix.accepted and eng.last_fix.reason == "ok"
+    assert eng.fixes_accepted == acc + 1

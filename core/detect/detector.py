@@ -562,7 +562,7 @@ class WallDetector:
         cfg = self._config if cfg is None else cfg
         # returns on the other walls are not clutter: the ratio counts the rest (those on a
         # line that cannot be a wall across the way are)
-        explained = sum(ln.inliers for ln in others)
+        explained = sum(ln.inliers for ln in others) if others else 0
         ratio = inl / (N - explained) if N - explained > 0 else 0.0
         nis = (normalised_innovation(x, psi, ref, var, cfg)
                if ref is not None and var is not None else math.nan)
@@ -603,7 +603,7 @@ class WallDetector:
         others = tuple(WallLine(x=ln.x, psi=ln.psi, inliers=int(ln.inliers), angle=ln.angle,
                                 corner=ln.corner, corner_s=ln.corner_s,
                                 corner_gap_m=ln.corner_gap_m, inlier_mask=_NO_MASK)
-                       for ln in det.others)
+                       for ln in det.others) if det.others else ()
         x, psi = float(det.x), float(det.psi)
         return self._judged(float(det.t), x, psi, int(N), int(inl), float(det.rms_m), _NO_POINTS,
                             _NO_MASK, self._config.fit, {}, det.extent, det.end_seen, others,
