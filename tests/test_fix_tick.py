@@ -112,3 +112,38 @@ def test_a_malformed_detection_in_a_wavy_run_is_rejected_with_its_alert_and_chan
     eng._process_frame(good)
     assert eng.last_fix.accepted and eng.last_fix.reason == "ok"
     assert eng.fixes_accepted == acc + 1
+
+
+def test_a_judged_detections_fix_is_the_wallfix_its_constructor_makes():
+    """The fix the judging builds (its slots set straight) holds what the constructor gives
+    the same fields, stays frozen, and carries the detection's pose, counts and gate."""
+    import dataclasses
+
+    import pytest
+
+    from core.detect import DetectorConfig, WallDetector, WallFix
+    from core.detect.detector import _wall_fix
+    from core.messages import SonarDetection
+    names = [f.name for f in dataclasses.fields(WallFix)]
+    vals = dict(zip(names, (1.5, 2.4, -0.03, 180, 0.9, 0.01, np.zeros((0, 2), np.float32),
+                            np.zeros(0, bool), "ransac", True, "ok", {"lsq": (2.4, 0.0)}, 0.2,
+                            (-3.0, 4.0), (False, True), (), 1.25)))
+    made, built = WallFix(**vals), _wall_fix(**vals)
+    assert type(built) is WallFix
+    assert all(getattr(built, k) is getattr(made, k) for k in names)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        built.x = 3.0
+    with pytest.raises(TypeError):
+        _wall_fix(**{k: v for k, v in vals.items() if k != "nis"})   # every field given
+    det = WallDetector(DetectorConfig(min_range_m=0.8))
+    d = SonarDetection(t=2.0, x=2.52, psi=0.02, points=200, inliers=170, rms_m=0.012,
+                       extent=(-3.5, 4.1), end_seen=(True, False))
+    fix = det.judge(d, (2.5, 0.0), (0.01, 0.001))
+    cfg = det.config
+    want_nis = (0.02 ** 2 / (0.01 + cfg.fix_sigma_x_m ** 2)
+                + 0.02 ** 2 / (0.001 + math.radians(cfg.fix_sigma_psi_deg) ** 2))
+    assert (fix.t, fix.x, fix.psi, fix.inliers, fix.rms_m) == (2.0, 2.52, 0.02, 170, 0.012)
+    assert fix.inlier_ratio == 170 / 200 and fix.method == cfg.fit and fix.alternatives == {}
+    assert fix.accepted and fix.reason == "ok" and fix.extent == (-3.5, 4.1)
+    assert fix.end_seen == (True, False) and fix.others == () and fix.points.shape == (0, 2)
+    assert fix.nis == pytest.approx(want_nis, rel=1e-9) and fix.compute_ms >= 0.0

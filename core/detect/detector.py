@@ -106,6 +106,25 @@ class WallFix:
         return self.others[0] if self.others else None
 
 
+#: WallFix's slots' setters in its fields' order (:func:`_wall_fix`)
+_FIX_SLOTS = tuple(WallFix.__dict__[f.name].__set__ for f in dataclasses.fields(WallFix))
+
+
+def _wall_fix(t, x, psi, inliers, inlier_ratio, rms_m, points, inlier_mask, method, accepted,
+              reason, alternatives, compute_ms, extent, end_seen, others, nis) -> WallFix:
+    """The :class:`WallFix` of these fields (every one given, in its order), as its
+    constructor makes it at about half the cost: its slots set straight (the frozen
+    dataclass's ``__init__`` takes keywords and sets each field through
+    ``object.__setattr__``); the judging of every fix (:meth:`WallDetector._judged`) makes one.
+    tests/test_fix_tick.py checks it equal to the constructor's."""
+    fix = object.__new__(WallFix)
+    for put, v in zip(_FIX_SLOTS, (t, x, psi, inliers, inlier_ratio, rms_m, points,
+                                   inlier_mask, method, accepted, reason, alternatives,
+                                   compute_ms, extent, end_seen, others, nis)):
+        put(fix, v)
+    return fix
+
+
 @dataclass(frozen=True, slots=True, eq=False)
 class FrameStages:
     """What :meth:`WallDetector.detect` finds in one frame before the prediction enters
@@ -568,11 +587,11 @@ class WallDetector:
                if ref is not None and var is not None else math.nan)
         reason = self._gate.judge(cfg, N, inl, ratio, x, psi, ref, nis)
         accepted = reason == "ok"
-        fix = WallFix(t=float(t), x=x, psi=psi, inliers=inl, inlier_ratio=ratio,
-                      rms_m=rms, points=pts, inlier_mask=mask, method=method,
-                      accepted=accepted, reason=reason, alternatives=alternatives,
-                      compute_ms=(time.perf_counter() - t0) * 1e3, extent=extent,
-                      end_seen=end_seen, others=others, nis=nis)
+        fix = _wall_fix(t=float(t), x=x, psi=psi, inliers=inl, inlier_ratio=ratio,
+                        rms_m=rms, points=pts, inlier_mask=mask, method=method,
+                        accepted=accepted, reason=reason, alternatives=alternatives,
+                        compute_ms=(time.perf_counter() - t0) * 1e3, extent=extent,
+                        end_seen=end_seen, others=others, nis=nis)
         if accepted:
             self._last = fix
         return fix
