@@ -573,6 +573,18 @@ def predicted_state(t: float, st: np.ndarray, ring: np.ndarray) -> tuple:
     return xa + f * (xb - xa), wrap_nb(psia + f * (psib - psia))
 
 
+@njit("UniTuple(float64, 4)(float64, float64[::1], float64[:, ::1])", cache=True)
+def prediction_state(t: float, st: np.ndarray, ring: np.ndarray) -> tuple:
+    """:meth:`WallEstimator.prediction_at`, compiled: :func:`predicted_state`'s (x, psi) at
+    ``t`` and the variance there (:func:`dead_reckoning_variance` of the time since the last
+    fix's capture, ``max(0, a)``, NaN taken as 0), in one call: (x, psi, P_x, P_psi)."""
+    x, psi = predicted_state(t, st, ring)
+    a = t - st[_FIX_T]
+    var_x, var_psi = dead_reckoning_variance((st[_FIX_VX], st[_FIX_VPSI]), st[_SIGMA_V],
+                                             st[_SIGMA_R], a if a > 0.0 else 0.0, st[_POWER])
+    return x, psi, var_x, var_psi
+
+
 # A recording's start state holds the history as tuples ``(t, (v1, r, phi, theta), x, psi,
 # xdot)`` (:attr:`WallEstimator._ticks`, made from the ring and back); one made before
 # session 9's plain tuples holds them as these named tuples, the same layout.
@@ -1105,9 +1117,19 @@ class WallEstimator:
                                        a if a > 0.0 else 0.0,   # max(0, a) (NaN: 0)
                                        power)
 
+    def prediction_at(self, t: float) -> tuple[float, float, float, float]:
+        """:meth:`predicted_at` and :meth:`variance_at` at ``t`` in one compiled call
+        (:func:`prediction_state`): (x m, psi rad, P_x m^2, P_psi rad^2), the same floats as
+        the two give (a fix's judging at its capture time, ``Engine._process_frame``)."""
+        return prediction_state(float(t), self._st, self._ring)
+
     def fix_age(self, t: float) -> float:
         """Time since the capture of the last applied fix, s (inf if none)."""
         return float(t) - self._fix_t
+
+
+#: the float64 machine epsilon (ConsistencyMonitor.alert's rounding bound)
+_EPS = float(np.finfo(float).eps)
 
 
 class ConsistencyMonitor:
@@ -1158,8 +1180,24 @@ class ConsistencyMonitor:
 
     @property
     def alert(self) -> bool:
-        """True when the window is full and its mean NIS exceeds ``limit``."""
-        return len(self._nis) == self._nis.maxlen and self.mean > self.limit
+        """True when the window is full and its mean NIS (:attr:`mean`) exceeds ``limit``.
+
+        Decided on Python's running sum of the window where that is farther from ``n limit``
+        than the two sums can differ by rounding (each within ``(n - 1) eps sum|nis|`` of the
+        exact sum, the product and the division within an ``eps`` more), else on
+        :attr:`mean` itself: the same answer as ``mean > limit`` always, without numpy's
+        array and reduction (~1 against ~5 us) on the fixes far from the limit."""
+        nis = self._nis
+        n = len(nis)
+        if n != nis.maxlen:
+            return False
+        s, a = sum(nis), n * self.limit
+        tol = 4.0 * (n + 2) * _EPS * (sum(map(abs, nis)) + a)
+        if s - a > tol:
+            return True
+        if a - s > tol:
+            return False
+        return self.mean > self.limit   # (near the limit, or not finite: numpy's mean)
 
     def summary(self) -> dict:
         return {"nis_mean": self.mean, "window": self._nis.maxlen, "n": len(self._nis),

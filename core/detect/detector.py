@@ -106,6 +106,25 @@ class WallFix:
         return self.others[0] if self.others else None
 
 
+#: WallFix's slots' setters in its fields' order (:func:`_wall_fix`)
+_FIX_SLOTS = tuple(WallFix.__dict__[f.name].__set__ for f in dataclasses.fields(WallFix))
+
+
+def _wall_fix(t, x, psi, inliers, inlier_ratio, rms_m, points, inlier_mask, method, accepted,
+              reason, alternatives, compute_ms, extent, end_seen, others, nis) -> WallFix:
+    """The :class:`WallFix` of these fields (every one given, in its order), as its
+    constructor makes it at about half the cost: its slots set straight (the frozen
+    dataclass's ``__init__`` takes keywords and sets each field through
+    ``object.__setattr__``); the judging of every fix (:meth:`WallDetector._judged`) makes one.
+    tests/test_fix_tick.py checks it equal to the constructor's."""
+    fix = object.__new__(WallFix)
+    for put, v in zip(_FIX_SLOTS, (t, x, psi, inliers, inlier_ratio, rms_m, points,
+                                   inlier_mask, method, accepted, reason, alternatives,
+                                   compute_ms, extent, end_seen, others, nis)):
+        put(fix, v)
+    return fix
+
+
 @dataclass(frozen=True, slots=True, eq=False)
 class FrameStages:
     """What :meth:`WallDetector.detect` finds in one frame before the prediction enters
@@ -562,17 +581,17 @@ class WallDetector:
         cfg = self._config if cfg is None else cfg
         # returns on the other walls are not clutter: the ratio counts the rest (those on a
         # line that cannot be a wall across the way are)
-        explained = sum(ln.inliers for ln in others)
+        explained = sum(ln.inliers for ln in others) if others else 0
         ratio = inl / (N - explained) if N - explained > 0 else 0.0
         nis = (normalised_innovation(x, psi, ref, var, cfg)
                if ref is not None and var is not None else math.nan)
         reason = self._gate.judge(cfg, N, inl, ratio, x, psi, ref, nis)
         accepted = reason == "ok"
-        fix = WallFix(t=float(t), x=x, psi=psi, inliers=inl, inlier_ratio=ratio,
-                      rms_m=rms, points=pts, inlier_mask=mask, method=method,
-                      accepted=accepted, reason=reason, alternatives=alternatives,
-                      compute_ms=(time.perf_counter() - t0) * 1e3, extent=extent,
-                      end_seen=end_seen, others=others, nis=nis)
+        fix = _wall_fix(t=float(t), x=x, psi=psi, inliers=inl, inlier_ratio=ratio,
+                        rms_m=rms, points=pts, inlier_mask=mask, method=method,
+                        accepted=accepted, reason=reason, alternatives=alternatives,
+                        compute_ms=(time.perf_counter() - t0) * 1e3, extent=extent,
+                        end_seen=end_seen, others=others, nis=nis)
         if accepted:
             self._last = fix
         return fix
@@ -603,7 +622,7 @@ class WallDetector:
         others = tuple(WallLine(x=ln.x, psi=ln.psi, inliers=int(ln.inliers), angle=ln.angle,
                                 corner=ln.corner, corner_s=ln.corner_s,
                                 corner_gap_m=ln.corner_gap_m, inlier_mask=_NO_MASK)
-                       for ln in det.others)
+                       for ln in det.others) if det.others else ()
         x, psi = float(det.x), float(det.psi)
         return self._judged(float(det.t), x, psi, int(N), int(inl), float(det.rms_m), _NO_POINTS,
                             _NO_MASK, self._config.fit, {}, det.extent, det.end_seen, others,
