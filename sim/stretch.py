@@ -49,7 +49,7 @@ import numpy as np
 from numba import njit
 
 from core.clock import run_lockstep as run_per_tick
-from core.engine.stretch import _SOURCES as _QUIET_SOURCES, quiet_tick_nb
+from core.engine.stretch import _SOURCES as _QUIET_SOURCES, BREAK_HEALTH, K_T, quiet_tick_nb
 from core.link import make_safe
 from sim.simulator import SK_BUF, kit_time_nb, send_tau_nb, sim_tick_nb
 
@@ -253,6 +253,36 @@ def _python_loop(kits: _Kits, sk: Any, ek: Any, rows: np.ndarray, bound: int, ta
     out[:3] = (bound, 0, 0)
 
 
+def _health_tick(engine: Any, link: Any, ek: Any, rows: np.ndarray, m: int, tau: np.ndarray,
+                 rec: np.ndarray, sp: np.ndarray, recs: np.ndarray, state: np.ndarray,
+                 on_stretch: Any, kits: _Kits) -> bool:
+    """A tick the engine's kit broke at its 4 Hz link-health check (``BREAK_HEALTH``; the
+    link's health already up to date with the stretch's rows: ``SimLink.note_stretch``)
+    finished without a whole Python tick: the check alone (``Engine.stretch_health``); when
+    it finds nothing, the quiet tick again on the same rows and time, the stretch's objects
+    made (``Engine.end_stretch``), the command sent through the link and the tick's record
+    handed to the run (``on_stretch``): True. False when the tick was finished in Python
+    instead (a link problem: ``stretch_health`` walked the ladder; or the quiet tick stopping
+    at a later stage: ``Engine.finish_tick`` here): the run's ``on_tick`` is then the
+    caller's."""
+    if not engine.stretch_health(rows, m):
+        return False
+    t = float(ek[8][K_T])
+    code = kits.quiet_tick_nb(ek, rows, m, t, tau, rec)
+    if code:
+        engine.finish_tick(code, rows, m)
+        return False
+    engine.end_stretch()
+    try:
+        link.send_tau(engine.tau)
+    except Exception as exc:  # (as Engine.tick's send)
+        engine._link_error(f"send_tau failed: {exc}")
+    if on_stretch is not None:
+        _record.py_func(recs[0], t, rec, sp, state)
+        on_stretch(recs[:1])
+    return True
+
+
 def run_lockstep(engine: Any, simlink: Any, duration: float,
                  on_tick: Callable[[Any], None] | None = None, stretch: bool | None = None,
                  stats: StretchStats | None = None) -> int:
@@ -379,6 +409,15 @@ def _run(engine: Any, link: Any, kits: _Kits, n: int, period: float,
                 link.send_tau(engine.tau)
             except Exception as exc:  # (as Engine.tick's send)
                 engine._link_error(f"send_tau failed: {exc}")
+        elif code == BREAK_HEALTH:    # the 4 Hz health check in Python, the tick on compiled
+            if _health_tick(engine, link, ek, rows, m, tau, rec, sp, recs, state, on_stretch,
+                            kits):
+                st.stretched += 1
+            else:                     # (a link problem, or a later stage: done in Python)
+                if on_tick is not None:
+                    on_tick(engine)
+                python["break"] = python.get("break", 0) + 1
+            k += 1
         else:                         # the engine stopped at a stage: Python finishes the tick
             engine.finish_tick(code, rows, m)
             if on_tick is not None:

@@ -249,3 +249,43 @@ def test_refused_stretches_asked_seldom(monkeypatch):
     assert s["stretch"]["python_ticks"]["sim bound"] == n
     idle = stretch_mod.IDLE_TICKS      # every tick of the first IDLE, then one in IDLE
     assert len(asked) == idle + (n - idle) // idle < 0.2 * n
+
+
+def _fly_with_health(stretch: bool, faults: list, seconds: float, stale_s: dict):
+    """paper-calm at fix fidelity through :func:`sim.stretch.run_lockstep` (``stretch`` False:
+    the per-tick path), the link's stale limits changed; the alerts, the mode, the end state
+    and the loop's figures."""
+    import dataclasses
+
+    from core.engine import Engine
+    from core.engine.state import snapshot
+    from sim.faults import parse_faults
+    from sim.scenario import build
+    from tests.test_stretch_engine import _untimed
+    sc = dataclasses.replace(load_scenario("paper-calm"), faults=parse_faults(faults, seconds))
+    _, link, cfg = build(sc, 3, "fix")
+    link.stale_s.update(stale_s)
+    eng = Engine(link, cfg)
+    assert eng.command({"op": "arm"})["ok"]
+    st = stretch_mod.StretchStats()
+    stretch_mod.run_lockstep(eng, link, seconds, stretch=stretch, stats=st)
+    state = {k: _untimed(v) for k, v in snapshot(eng).parts.items()}
+    return list(eng.alerts), (eng.mode, eng.mode_reason), eng.tau.tolist(), state, st
+
+
+def test_health_checks_inside_stretches_alert_a_stale_sonar_as_the_per_tick_path():
+    # a sonar blackout (quiet for a stretch) in a calm run: the sonar goes stale at a 4 Hz
+    # health check that a stretch breaks at and goes on compiled after (the driver's
+    # Engine.stretch_health): the same alert at the same time, the same end as per tick
+    faults = [{"kind": "sonar_blackout", "start_s": 3.0, "duration_s": 4.0}]
+    ref = _fly_with_health(False, faults, 10.0, {"sonar": 1.9})
+    got = _fly_with_health(True, faults, 10.0, {"sonar": 1.9})
+    stale = [a for a in ref[0] if a["text"].startswith("sonar stale")]
+    assert len(stale) == 1 and 4.4 < stale[0]["t"] <= 4.7, ref[0]
+    assert got[0] == ref[0] and got[1] == ref[1] and got[2] == ref[2]
+    assert got[3].keys() == ref[3].keys()
+    for part in ref[3]:
+        assert repr(got[3][part]) == repr(ref[3][part]), part
+    st = got[4]
+    assert st.breaks.get("engine 6", 0) > 20          # the health checks inside stretches ...
+    assert st.python.get("break", 0) < 5              # ... gone on compiled, not per tick
