@@ -122,6 +122,9 @@ class FixModel:
     def cell(self, x: float, psi: float, pitch: float) -> tuple[int, int, int]:
         """The grid cell (i, j, k) nearest a pose: distance m, yaw rad, pitch rad (the first
         of two equally near, as ``argmin``; the pitch's band as ``searchsorted``)."""
+        tables = self.tables()
+        if tables is not None:
+            return _cell_nb(tables[0], tables[1], tables[2], float(x), float(psi), float(pitch))
         xs, psis, pitches, _ = self._axes()
         rising = self.__dict__["_rising"]
         i = _nearest(xs, x, rising[0])
@@ -129,6 +132,23 @@ class FixModel:
         a = abs(math.degrees(pitch))
         band = bisect.bisect_left(pitches, a) if a == a else len(pitches)   # NaN: past the end
         return i, j, min(band, len(pitches) - 1)
+
+    def tables(self) -> tuple[np.ndarray, ...] | None:
+        """The arrays of the compiled draws (:func:`_cell_nb`, :func:`_good_fix_nb`): the
+        axes x_m, psi_deg, pitch_deg, the quantiles' levels and the quantile table (n_x,
+        n_psi, n_pitch, 6, n_q) of :data:`_Q_FIELDS`, contiguous; None when an axis or the
+        levels do not rise or there are fewer than two levels (then the Python draws, made
+        once)."""
+        if "_tables" not in self.__dict__:
+            rising = (self._axes(), self.__dict__["_rising"])[1]
+            ok = rising[0] and rising[1] and rising[3] and self.quantiles.size >= 2
+            t = None if not ok else (
+                np.ascontiguousarray(self.x_m, float), np.ascontiguousarray(self.psi_deg, float),
+                np.ascontiguousarray(self.pitch_deg, float),
+                np.ascontiguousarray(self.quantiles, float),
+                np.ascontiguousarray(np.stack([self.cells[f] for f in _Q_FIELDS], axis=3)))
+            object.__setattr__(self, "_tables", t)
+        return self.__dict__["_tables"]
 
     def _axes(self) -> tuple[list[float], list[float], list[float], list[float]]:
         """The grid's axes and the quantiles' levels as lists of floats (made once)."""
@@ -185,15 +205,20 @@ class FixModel:
         """A draw of a figure kept as quantiles (``x_q``, ``psi_q`` (deg), ``lo_q``, ``hi_q``:
         continuous, linear between the quantiles; ``inl_q``, ``extra_q``: counts, the
         quantile at or above ``u``, so that their atoms stay atoms) of a cell at the uniform
-        ``u``."""
-        q = self._quantiles_of(name, c)
-        levels = self._axes()[3]
+        ``u``: :func:`_count_nb` and :func:`_interp_nb` (np.interp itself where the levels
+        do not rise)."""
+        tables = self.tables()
+        if tables is not None and name in _Q_FIELDS:
+            q = tables[4][c[0], c[1], c[2], _Q_FIELDS.index(name)]
+            if name in _COUNTS:
+                return float(_count_nb(float(u), tables[3], q))
+            return float(_interp_nb(float(u), tables[3], q))
+        q = np.asarray(self._quantiles_of(name, c), float)
         if name in _COUNTS:
-            at = bisect.bisect_left(levels, u) if u == u else len(q)
-            return q[min(len(q) - 1, at)]             # searchsorted's index (NaN: the last)
-        if self.__dict__["_rising"][3] and len(q) >= 2:
-            return _interp(u, levels, q)
-        return float(np.interp(u, self.quantiles, np.asarray(q)))
+            return float(_count_nb(float(u), np.asarray(self.quantiles, float), q))
+        if self.__dict__["_rising"][3] and q.size >= 2:
+            return _interp(u, self._axes()[3], q)
+        return float(np.interp(u, self.quantiles, q))
 
 
 #: the figures of every grid cell (tools.fix_model, :func:`tools.fix_model.pose_statistics`)
@@ -218,16 +243,10 @@ def _rising(axis: list[float]) -> bool:
 def _nearest(axis: list[float], v: float, rising: bool = False) -> int:
     """The index of the item of ``axis`` nearest ``v``, the first of equals (``argmin`` of
     ``|axis - v|``; NaN: 0, as argmin's). ``rising``: ``axis`` is strictly increasing
-    (:func:`_rising`), so the nearest is one of the two either side of ``v``'s place."""
+    (:func:`_rising`), so the nearest is one of the two either side of ``v``'s place
+    (:func:`_nearest_rising_nb`)."""
     if rising:
-        if not math.isfinite(v):            # every distance infinite or NaN: the first
-            return 0
-        i = bisect.bisect_left(axis, v)
-        if i == 0:
-            return 0
-        if i == len(axis):
-            return i - 1
-        return i - 1 if abs(axis[i - 1] - v) <= abs(axis[i] - v) else i
+        return _nearest_rising_nb(np.asarray(axis, float), v)
     best, d_best = 0, abs(axis[0] - v)
     for i, a in enumerate(axis):
         d = abs(a - v)
@@ -236,20 +255,63 @@ def _nearest(axis: list[float], v: float, rising: bool = False) -> int:
     return best
 
 
-def _interp(x: float, xp: list[float], fp: list[float]) -> float:
+@njit(cache=True, nogil=True)
+def _bisect_left_nb(a, v):  # pragma: no cover - compiled
+    """``bisect.bisect_left(a, v)``: the first index whose item is not below ``v`` (its
+    steps: a NaN ``v`` gives 0), ``a`` sorted (an array or a list)."""
+    lo, hi = 0, len(a)
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if a[mid] < v:
+            lo = mid + 1
+        else:
+            hi = mid
+    return lo
+
+
+@njit(cache=True, nogil=True)
+def _bisect_right_nb(a, v):  # pragma: no cover - compiled
+    """``bisect.bisect_right(a, v)``: the first index whose item is above ``v`` (its steps:
+    a NaN ``v`` gives ``len(a)``), ``a`` sorted."""
+    lo, hi = 0, len(a)
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if v < a[mid]:
+            hi = mid
+        else:
+            lo = mid + 1
+    return lo
+
+
+@njit(cache=True, nogil=True)
+def _nearest_rising_nb(axis, v):  # pragma: no cover - compiled
+    """:func:`_nearest` on a strictly increasing ``axis`` (compiled; ``py_func`` on a
+    list): the nearer of the two items either side of ``v``'s place, the lower of equals;
+    0 for an infinite or NaN ``v`` (every distance infinite or NaN: argmin's first)."""
+    if not math.isfinite(v):
+        return 0
+    i = _bisect_left_nb(axis, v)
+    if i == 0:
+        return 0
+    if i == len(axis):
+        return i - 1
+    return i - 1 if abs(axis[i - 1] - v) <= abs(axis[i] - v) else i
+
+
+@njit(cache=True, nogil=True)
+def _interp_nb(x, xp, fp):  # pragma: no cover - compiled
     """``np.interp(x, xp, fp)`` of one float ``x`` on a strictly increasing ``xp`` (two or
     more points), to the bit: numpy's own steps on plain floats (the interval ``xp[j] <= x <
     xp[j + 1]``, ``fp`` at or beyond the ends and at a point itself, else ``slope * (x -
-    xp[j]) + fp[j]``, taken from the right end when that is NaN; NaN for NaN), a float as
-    np.interp's ``float()`` (``x`` may be a numpy float)."""
-    x = float(x)
+    xp[j]) + fp[j]``, taken from the right end when that is NaN; NaN for NaN). Compiled;
+    :func:`_interp` is the same on lists."""
     if x != x:
         return x
-    j = bisect.bisect_right(xp, x) - 1
+    j = _bisect_right_nb(xp, x) - 1
     if j < 0:
         return fp[0]
     if j >= len(xp) - 1:
-        return fp[-1]
+        return fp[len(fp) - 1]
     if xp[j] == x:
         return fp[j]
     slope = (fp[j + 1] - fp[j]) / (xp[j + 1] - xp[j])
@@ -261,9 +323,65 @@ def _interp(x: float, xp: list[float], fp: list[float]) -> float:
     return r
 
 
-def _phi(z: float) -> float:
-    """The standard normal CDF."""
+def _interp(x: float, xp: list[float], fp: list[float]) -> float:
+    """:func:`_interp_nb` on lists of floats (``x`` may be a numpy float: a float as
+    np.interp's ``float()``)."""
+    return _interp_nb(float(x), np.asarray(xp, float), np.asarray(fp, float))
+
+
+@njit(cache=True, nogil=True)
+def _count_nb(u, levels, q):  # pragma: no cover - compiled
+    """A count kept as quantiles ``q`` at ``levels`` (``inl_q``, ``extra_q``) drawn at the
+    uniform ``u``: the quantile at or above ``u`` (searchsorted's index; NaN: the last), so
+    that its atoms stay atoms."""
+    at = _bisect_left_nb(levels, u) if u == u else len(q)
+    return q[min(len(q) - 1, at)]
+
+
+@njit(cache=True, nogil=True)
+def _phi_nb(z):  # pragma: no cover - compiled
+    """The standard normal CDF (compiled: numba's ``math.erf`` is libm's, as Python's)."""
     return 0.5 * (1.0 + math.erf(z / math.sqrt(2.0)))
+
+
+_phi = _phi_nb.py_func
+
+
+@njit(cache=True, nogil=True)
+def _cell_nb(xs, psis, pitches, x, psi, pitch):  # pragma: no cover - compiled
+    """:meth:`FixModel.cell` on rising axes (compiled): the nearest distance and yaw (deg)
+    of the grid, the |pitch|'s band (``searchsorted``; NaN: past the end, the last)."""
+    i = _nearest_rising_nb(xs, x)
+    j = _nearest_rising_nb(psis, math.degrees(psi))
+    a = abs(math.degrees(pitch))
+    band = _bisect_left_nb(pitches, a) if a == a else len(pitches)
+    return i, j, min(band, len(pitches) - 1)
+
+
+@njit(cache=True, nogil=True)
+def _good_fix_nb(Q, levels, i, j, k, rho, z0, z1, u_inl, u_extra, u_lo, u_hi
+                 ):  # pragma: no cover - compiled
+    """A good fix's draws from cell (i, j, k)'s quantiles (compiled, :meth:`FixLevelSonar.
+    render`): the distance error m and yaw error deg with their correlation ``rho`` (a
+    Gaussian copula: ``z_psi = rho z0 + sqrt(1 - rho^2) z1``, both through the normal CDF),
+    the inliers' fraction and the points off the line (counts, :func:`_count_nb`) and the
+    extent's errors at the fan's or range's edges (``lo_q``, ``hi_q``).
+
+    ``Q``: (n_x, n_psi, n_pitch, 6, n_q), the quantiles of ``x_q``, ``psi_q``, ``inl_q``,
+    ``extra_q``, ``lo_q``, ``hi_q`` (:data:`_Q_FIELDS`) at ``levels`` (n_q,), rising.
+    Returns (dx, dpsi_deg, inl_fraction, extra, lo_err, hi_err)."""
+    rho = max(-0.99, min(0.99, rho))
+    z_psi = rho * z0 + math.sqrt(1.0 - rho * rho) * z1
+    return (_interp_nb(_phi_nb(z0), levels, Q[i, j, k, 0]),
+            _interp_nb(_phi_nb(z_psi), levels, Q[i, j, k, 1]),
+            _count_nb(u_inl, levels, Q[i, j, k, 2]),
+            _count_nb(u_extra, levels, Q[i, j, k, 3]),
+            _interp_nb(u_lo, levels, Q[i, j, k, 4]),
+            _interp_nb(u_hi, levels, Q[i, j, k, 5]))
+
+
+#: the quantile fields of :func:`_good_fix_nb`'s table, in its order
+_Q_FIELDS = ("x_q", "psi_q", "inl_q", "extra_q", "lo_q", "hi_q")
 
 
 def default_model() -> FixModel:
@@ -567,17 +685,26 @@ class FixLevelSonar:
                                   truth=truth, sound_speed=sound)
         # a good fix: the truth plus the cell's errors, drawn from their quantiles with their
         # correlation (a Gaussian copula: correlated normals through the normal CDF)
-        rho = max(-0.99, min(0.99, r["rho"]))
-        z_psi = rho * z[0] + math.sqrt(1.0 - rho * rho) * z[1]
-        dx = m.draw("x_q", c, _phi(z[0]))
-        dpsi = m.draw("psi_q", c, _phi(z_psi))
+        # (:func:`_good_fix_nb`, compiled where the model's axes rise)
+        tables = m.tables()
+        if tables is not None:
+            dx, dpsi, f_inl, f_extra, e_lo, e_hi = _good_fix_nb(
+                tables[4], tables[3], c[0], c[1], c[2], r["rho"], z[0], z[1], u[6], u[7],
+                u[8], u[9])
+        else:
+            rho = max(-0.99, min(0.99, r["rho"]))
+            z_psi = rho * z[0] + math.sqrt(1.0 - rho * rho) * z[1]
+            dx = m.draw("x_q", c, _phi(z[0]))
+            dpsi = m.draw("psi_q", c, _phi(z_psi))
+            f_inl, f_extra = m.draw("inl_q", c, u[6]), m.draw("extra_q", c, u[7])
+            e_lo, e_hi = m.draw("lo_q", c, u[8]), m.draw("hi_q", c, u[9])
         x, psi = k * main.x + dx, main.psi + math.radians(dpsi)
-        inl = round(min(1.0, max(0.0, m.draw("inl_q", c, u[6]))) * main.beams)
-        extra = max(0, round(m.draw("extra_q", c, u[7])))
+        inl = round(min(1.0, max(0.0, f_inl)) * main.beams)
+        extra = max(0, round(f_extra))
         # the extent: the beams' interval, its edges as measured there (the fan's edge or
         # range, the wall's end, a corner)
-        lo, seen_lo = self._edge(main.s_lo, main.end_lo, -1.0, c, z[4], u[2], u[8], main)
-        hi, seen_hi = self._edge(main.s_hi, main.end_hi, 1.0, c, z[5], u[3], u[9], main)
+        lo, seen_lo = self._edge(main.s_lo, main.end_lo, -1.0, c, z[4], u[2], e_lo, main)
+        hi, seen_hi = self._edge(main.s_hi, main.end_hi, 1.0, c, z[5], u[3], e_hi, main)
         others, points_other = self._second(main, met, x, psi, k, u[4], z[6], z[7], u[5])
         return SonarDetection(t=t, x=x, psi=psi, points=int(inl + extra + points_other),
                               inliers=int(inl), rms_m=r["rms_m"],
@@ -586,14 +713,13 @@ class FixLevelSonar:
                               sound_speed=sound)
 
     def _edge(self, s: float, kind: int, side: float, c: tuple[int, int, int], z: float,
-              u: float, uq: float, wall: BeamWall | None = None) -> tuple[float, bool]:
+              u: float, e_open: float, wall: BeamWall | None = None) -> tuple[float, bool]:
         """One end of the extent (``side`` -1 low, +1 high): the beams' edge ``s`` (true m)
-        plus the measured error there (the cell's quantiles at the fan's edge or range;
-        outwards positive at an end or corner), and whether the fan sees past it; ``z`` a
-        standard normal, ``u`` and ``uq`` uniform draws."""
+        plus the measured error there (at the fan's edge or range ``e_open``, the cell's
+        ``lo_q`` or ``hi_q`` drawn; outwards positive at an end or corner), and whether the
+        fan sees past it; ``z`` a standard normal, ``u`` a uniform draw."""
         if kind == OPEN_EDGE:
-            name = "lo_q" if side < 0 else "hi_q"
-            return s + self.model.draw(name, c, uq), bool(u < self.model.end["p_false_end"])
+            return s + e_open, bool(u < self.model.end["p_false_end"])
         e = self.model.end[END_KINDS[kind]]
         p = e["p_seen"]
         g = self.model.end_grid() if kind == WALL_END else None
