@@ -96,3 +96,15 @@ def test_pings_through_the_compiled_draws_equal_the_python_draws_in_a_corner_wit
         assert repr(a) == repr(b), (n, eta)
         kinds.add("fail" if a.x != a.x else ("second" if a.others else "fix"))
     assert {"second", "fix"} <= kinds
+
+
+def test_compiled_beam_directions_are_numpys_cos_and_sin_to_the_bit():
+    """The fan's directions (cos, sin of head + bearing) compiled equal numpy's float64 cos
+    and sin on 200 000 beams of headings over many turns (the beams' geometry rests on them)."""
+    from sim.sonar.fixlevel import _beam_directions_nb
+    bearings = np.linspace(-math.radians(65.0), math.radians(65.0), 256)
+    rng = np.random.default_rng(13)
+    for psi in np.concatenate([rng.uniform(-60.0, 60.0, 780), [0.0, math.pi, -math.pi, 1e-300]]):
+        D = _beam_directions_nb(float(psi), bearings)
+        head = float(psi) + bearings
+        assert np.array_equal(D[:, 0], np.cos(head)) and np.array_equal(D[:, 1], np.sin(head)), psi

@@ -446,10 +446,7 @@ def beam_walls(p_xy: np.ndarray, psi_head: float, world: World, bearings: np.nda
     if not world.walls:
         return []
     N, P, A, H, normal = arrays if arrays is not None else wall_arrays(world)
-    head = psi_head + bearings
-    D = np.empty((head.size, 2))                                  # (B, 2) NED
-    np.cos(head, out=D[:, 0])
-    np.sin(head, out=D[:, 1])
+    D = _beam_directions_nb(float(psi_head), bearings)            # (B, 2) NED
     nd = D @ N.T                                                  # (B, W)
     da = D @ A.T
     p0, p1 = float(p_xy[0]), float(p_xy[1])
@@ -484,6 +481,19 @@ def _beam_walls_signed_zero(p, psi_head, nd, da, N, P, A, H, normal, r_min, r_ma
                             _end_kind(int(last[i]) + 1, i, 1.0, hi, nd, da, dist, who, r_min, r_max)))
     out.sort(key=lambda b: -b.beams)
     return out
+
+
+@njit(cache=True, nogil=True)
+def _beam_directions_nb(psi_head, bearings):  # pragma: no cover - compiled
+    """The beams' unit directions (B, 2), NED: ``(cos, sin)(psi_head + bearing)`` (compiled:
+    numba's cos and sin are libm's, as numpy's float64 ones on this build: equal on 8
+    million angles, and tests/test_sim_loop.py's numpy reference checks the geometry)."""
+    D = np.empty((bearings.shape[0], 2))
+    for b in range(bearings.shape[0]):
+        head = psi_head + bearings[b]
+        D[b, 0] = math.cos(head)
+        D[b, 1] = math.sin(head)
+    return D
 
 
 @njit(cache=True, nogil=True)
@@ -643,7 +653,9 @@ class FixLevelSonar:
     def render(self, t: float, eta_sonar: np.ndarray, world: World) -> SonarDetection:
         """One ping's detection from the head at ``eta_sonar`` (NED pose (6,), m and rad)."""
         eta = np.asarray(eta_sonar, float)
-        p, psi_body = eta[:2], float(eta[5])
+        # the head's position as two floats (what the world's look-ups and beam_walls read of
+        # it, without indexing an array each time)
+        p, psi_body = (float(eta[0]), float(eta[1])), float(eta[5])
         psi_h = psi_body + self._mount_yaw
         k = self._range_read
         if self._arrays is None or self._arrays[0] is not world:
