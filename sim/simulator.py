@@ -223,7 +223,7 @@ _hold_command = hold_command_nb.py_func
 #: :meth:`sim.link.SimLink.note_stretch`; its rows) are in it, and the depth port's wave
 #: components (their table, its rows, their water depth m; none without the port's wave
 #: head: ``SensorConfig.depth_wave_pressure``), the sonar's capture period and latency ms
-#: (0: no sonar), the sources' stamp (:data:`_KIT_STAMP`), a capture owed (1.0/0.0: a
+#: (0: no sonar), a capture owed (1.0/0.0: a
 #: period of the kit's reached a capture, which
 #: :meth:`Simulator.end_stretch` renders), its time ms and its state (12); then the snapshot a period
 #: restores when it breaks (the state (19), tau6 (6), the command, the sensors' st and
@@ -231,56 +231,11 @@ _hold_command = hold_command_nb.py_func
 #: call's dispatch types each array it is given, ~0.3 us each)
 (_K_K, _K_N, _K_ARMED, _K_CAP_MS, _K_DUE_MS, _K_STOP_T, _K_PERIODS, _K_M, _K_LOG,
  _K_WV, _K_NWV, _K_FACES, _K_NFACES, _K_POSTS, _K_NPOSTS, _K_STATES, _K_LOGAT, _K_LOGCAP,
- _K_HEAD, _K_NHEAD, _K_HEAD_H, _K_SONAR_PER, _K_LAT_MS, _K_STAMP, _K_OWED, _K_OWE_T,
- _K_OWE_X) = range(27)
+ _K_HEAD, _K_NHEAD, _K_HEAD_H, _K_SONAR_PER, _K_LAT_MS, _K_OWED, _K_OWE_T,
+ _K_OWE_X) = range(26)
 _K_SNAP = _K_OWE_X + 12
 
 
-def _source_stamp() -> float:
-    """The CRC-32 of the sources the kit's compiled calls are built from (this file and the
-    kernels it compiles in: sim.dynamics, sim.sensors, sim.waves, core.fossen), as a float.
-    A compiled copy of :func:`sim_tick_nb` holds the value it was compiled with; the kit's
-    own array the value of the sources imported (:data:`_K_STAMP`): a copy compiled into
-    another module's numba cache (a driver's loop, which numba's cache keys on that module's
-    file alone) from older sources refuses every period (:data:`SIM_STALE`), never runs an
-    older layout on a newer kit."""
-    import zlib
-    from pathlib import Path
-    here = Path(__file__).resolve()
-    crc = 0
-    for f in (here, here.parent / "dynamics.py", here.parent / "sensors.py",
-              here.parent / "waves.py", here.parents[1] / "core" / "fossen.py"):
-        try:
-            crc = zlib.crc32(f.read_bytes(), crc)
-        except OSError:                       # (a source not shipped: its name instead)
-            crc = zlib.crc32(f.name.encode(), crc)
-    return float(crc)
-
-
-#: the kit's sources' stamp (:func:`_source_stamp`)
-_KIT_STAMP = _source_stamp()
-
-
-@njit(cache=True)
-def _compiled_stamp_nb():  # pragma: no cover - compiled
-    """The sources' stamp this module's compiled calls were built with (:data:`_KIT_STAMP`
-    as compiled; numba's cache of this file keys on this file alone)."""
-    return _KIT_STAMP
-
-
-def _fresh_kernels() -> None:
-    """This module's kit calls compiled again when numba's cache holds them from other
-    sources than those imported (a kernel they compile in changed in its own file, which
-    this file's cache does not notice): once a process, at its first kit."""
-    global _kernels_checked
-    _kernels_checked = True
-    if _compiled_stamp_nb() != _KIT_STAMP:
-        for f in (_compiled_stamp_nb, sim_tick_nb, send_tau_nb, kit_time_nb):
-            f._cache.flush()                  # (numba's cache index of it: compiled anew,
-            f.recompile()                     # saved again; those loaded, compiled anew)
-
-
-_kernels_checked = False
 #: the codes of :func:`sim_tick_nb` and :func:`send_tau_nb` (< 0: nothing changed, the
 #: driver steps that period in Python: ``SimLink.advance`` / ``SimLink.send_tau``)
 SIM_SONAR = -1      # a frame delivered in the period, or a capture the kit cannot owe (Python)
@@ -289,7 +244,6 @@ SIM_NEAR = -3       # a tick comes within reach of an obstacle (its contact reso
 SIM_FAILED = -4     # a step would leave the valid range (Python raises its error)
 SIM_SHORT = -5      # a sensor's noise rows, the caller's rows or the kit's log too short
 SIM_TAU = -6        # send_tau_nb: not 4 finite numbers (set_tau raises its ValueError)
-SIM_STALE = -7      # a compiled copy of older sources than the kit's (_source_stamp)
 #: the control periods a kit is made for by default (its sensors' noise drawn ahead and its
 #: log's room: :meth:`Simulator.stretch_kit`)
 STRETCH_PERIODS = 64
@@ -438,8 +392,6 @@ def sim_tick_nb(sk, rows):  # pragma: no cover - compiled
         steps that period in Python (``SimLink.note_stretch``, then ``SimLink.advance``).
     """
     ctl, cmd, buf = sk[SK_CTL], sk[SK_CMD], sk[SK_BUF]
-    if ctl[_K_STAMP] != _KIT_STAMP:
-        return SIM_STALE
     k = np.int64(ctl[_K_K])
     n = np.int64(ctl[_K_N])
     dt_ms = np.int64(buf[B_DTMS])
@@ -508,14 +460,12 @@ def send_tau_nb(sk, tau):  # pragma: no cover - compiled
     (4,) float64, checked (4 finite numbers) and held as :meth:`Simulator.set_tau` holds it
     (:func:`hold_command_nb`, the one rule), its time (the simulator's now) into the kit's
     log (the link's commands' times). Returns 0, or :data:`SIM_TAU` (not finite) /
-    :data:`SIM_SHORT` (the log full) / :data:`SIM_STALE` having changed nothing."""
+    :data:`SIM_SHORT` (the log full) having changed nothing."""
     X, Y, Z, N = tau[0], tau[1], tau[2], tau[3]
     if not math.isfinite(X + Y + Z + N):      # (set_tau's test; a finite overflow passes)
         if not (math.isfinite(X) and math.isfinite(Y) and math.isfinite(Z) and math.isfinite(N)):
             return SIM_TAU
     ctl = sk[SK_CTL]
-    if ctl[_K_STAMP] != _KIT_STAMP:
-        return SIM_STALE
     L = np.int64(ctl[_K_LOG])
     if L >= np.int64(ctl[_K_LOGCAP]):
         return SIM_SHORT
@@ -1128,8 +1078,6 @@ class Simulator:
         if (sensors is None or self.scanner is not None or not self._thr_ideal
                 or self._thr_fault is not None):
             return None
-        if not _kernels_checked:
-            _fresh_kernels()
         last = self._kit_ctl
         if last.shape[0] and (last[_K_PERIODS] or last[_K_LOG] or last[_K_OWED]):
             raise RuntimeError("stretch_kit: the last kit was not ended (SimLink.note_stretch): "
@@ -1162,7 +1110,6 @@ class Simulator:
         cap, due, per, lat = self._sonar_times()
         ctl[_K_CAP_MS], ctl[_K_DUE_MS], ctl[_K_SONAR_PER], ctl[_K_LAT_MS] = cap, due, per, lat
         ctl[_K_OWED] = 0.0
-        ctl[_K_STAMP] = _KIT_STAMP
         ctl[_K_STOP_T] = stop_t
         ctl[_K_PERIODS] = ctl[_K_M] = ctl[_K_LOG] = 0.0
         return kit

@@ -40,8 +40,6 @@ per-tick path, :func:`core.clock.run_lockstep`, unchanged.
 from __future__ import annotations
 
 import os
-import sys
-import zlib
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
@@ -49,7 +47,7 @@ import numpy as np
 from numba import njit
 
 from core.clock import run_lockstep as run_per_tick
-from core.engine.stretch import _SOURCES as _QUIET_SOURCES, quiet_tick_nb
+from core.engine.stretch import quiet_tick_nb
 from core.link import make_safe
 from sim.simulator import SK_BUF, kit_time_nb, send_tau_nb, sim_tick_nb
 
@@ -123,28 +121,10 @@ class _Kits:
 
 #: the outcome of a stretch's loop (``out``, int64): the ticks done, the code that broke it (0:
 #: none, the bound reached; < 0 the simulator's; > 0 the engine's; :data:`SEND_BROKE`: the
-#: command's), the broken tick's rows, the loop's :data:`LOOP_STAMP` as compiled
-OUT_TICKS, OUT_CODE, OUT_ROWS, OUT_STAMP = range(4)
+#: command's), the broken tick's rows (a stale numba cache of this loop, one of its callees'
+#: files changed since, is cleared once a process at import: core.jitcache)
+OUT_TICKS, OUT_CODE, OUT_ROWS = range(3)
 
-#: the sources :func:`stretch_loop_nb` is compiled from (its own file and its callees': the
-#: engine's quiet tick's, core.engine.stretch._SOURCES, and the simulator's kit's). numba keys
-#: a cached function on its own file only, so a cached loop made before one of the others
-#: changed would run their old code: the loop writes the stamp it was compiled with
-#: (``out[OUT_STAMP]``, a constant frozen at compilation) and the first stretch of a process
-#: probes it, compiling the loop again when it is another's (:func:`_check_loop`)
-_LOOP_SOURCES = ("sim.stretch", "sim.simulator", "sim.dynamics", "sim.sensors", "sim.waves",
-                 "sim.world") + tuple(_QUIET_SOURCES)
-
-
-def _sources_stamp(names: tuple) -> int:
-    crc = 0
-    for name in names:
-        with open(sys.modules[name].__file__, "rb") as fh:
-            crc = zlib.crc32(fh.read(), crc)
-    return crc
-
-
-LOOP_STAMP = _sources_stamp(_LOOP_SOURCES)
 #: the code of a command the simulator's ``send_tau_nb`` did not take (its tick is done: its
 #: command goes through ``SimLink.send_tau``)
 SEND_BROKE = 1 << 20
@@ -182,7 +162,6 @@ def stretch_loop_nb(sk, ek, rows, bound, tau, rec, sp, recs, out):  # pragma: no
     :data:`OUT_CODE`, :data:`OUT_ROWS`). One call a stretch: numba calls the kits' compiled
     functions directly, their tuples of arrays unboxed once."""
     buf = sk[SK_BUF]
-    out[3] = LOOP_STAMP                 # (OUT_STAMP: the constant as compiled)
     for j in range(bound):
         m = sim_tick_nb(sk, rows)
         if m < 0:
@@ -199,32 +178,6 @@ def stretch_loop_nb(sk, ek, rows, bound, tau, rec, sp, recs, out):  # pragma: no
             out[0], out[1], out[2] = j + 1, SEND_BROKE, 0
             return
     out[0], out[1], out[2] = bound, 0, 0
-
-
-#: whether this process's :func:`stretch_loop_nb` was probed against :data:`LOOP_STAMP`
-_LOOP_CHECKED: list = []
-
-
-def _check_loop(sk: Any, ek: Any, rows: np.ndarray, tau: np.ndarray, rec: np.ndarray,
-                sp: np.ndarray, recs: np.ndarray, out: np.ndarray) -> None:
-    """Probe :func:`stretch_loop_nb` with no tick to run (``bound`` 0: it only writes its
-    outcome and stamp) on the kits' types; compiled again from today's sources when its
-    stamp is another's (a stale numba cache).
-
-    Raises
-    ------
-    RuntimeError
-        If even a fresh compilation does not stamp :data:`LOOP_STAMP`.
-    """
-    for _ in range(2):
-        out[OUT_STAMP] = -1
-        stretch_loop_nb(sk, ek, rows, 0, tau, rec, sp, recs, out)
-        if out[OUT_STAMP] == LOOP_STAMP:
-            _LOOP_CHECKED.append(True)
-            return
-        stretch_loop_nb.recompile()
-    raise RuntimeError("sim.stretch.stretch_loop_nb: its compiled code is not today's sources' "
-                       "(clear the numba cache: the __pycache__ folders)")
 
 
 def _python_loop(kits: _Kits, sk: Any, ek: Any, rows: np.ndarray, bound: int, tau: np.ndarray,
@@ -298,7 +251,7 @@ def _run(engine: Any, link: Any, kits: _Kits, n: int, period: float,
     state = link.sim.state_view
     rows = np.empty((ROWS_PER_TICK, ROW_WIDTH))
     recs = np.empty((STRETCH_MAX, RECORD_WIDTH))
-    out = np.zeros(4, dtype=np.int64)
+    out = np.zeros(3, dtype=np.int64)
     tau = np.zeros(4)
     rec = np.zeros(9)
     sp = np.full(4, np.nan)
@@ -351,12 +304,10 @@ def _run(engine: Any, link: Any, kits: _Kits, n: int, period: float,
             k += 1
             continue
         if loop is not None:
-            if not _LOOP_CHECKED:
-                _check_loop(sk, ek, rows, tau, rec, sp, recs, out)
             loop(sk, ek, rows, bound, tau, rec, sp, recs, out)
         else:
             _python_loop(kits, sk, ek, rows, bound, tau, rec, sp, recs, out, state)
-        j, code, m, _ = out.tolist()
+        j, code, m = out.tolist()
         idle = 0
         link.note_stretch(sk)         # the simulator's Python state and the link's health
         if j:                         # the quiet ticks' objects: the engine's and the run's

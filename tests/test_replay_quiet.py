@@ -12,7 +12,7 @@ import struct
 import numpy as np
 import pytest
 
-from core.engine.stretch import BREAK_INTAKE, K_STAMP, K_T, STAMP
+from core.engine.stretch import BREAK_INTAKE, K_T
 from core.messages import AttitudeSample, DepthSample, DvlSample, GyroSample, SonarFrame
 from sim.experiments.run import run_scenario
 from sim.scenario import load_scenario
@@ -46,9 +46,8 @@ def always_breaks(kit, rows, spans, ts, i, j, tau, recs):
     """A stand-in for the compiled run of quiet ticks that breaks on its first tick, before
     its intake (the contract's "always breaks" case): every tick finished by Python
     (``Engine.finish_tick``). As the compiled tick does before its intake, it notes the
-    tick's time in the kit's figures (``ke[K_T]``), where ``finish_tick`` reads it, and
-    stamps the kit with today's sources (``ke[K_STAMP]``, which ``finish_tick`` checks)."""
-    kit[8][K_T], kit[8][K_STAMP] = ts[i], STAMP
+    tick's time in the kit's figures (``ke[K_T]``), where ``finish_tick`` reads it."""
+    kit[8][K_T] = ts[i]
     return 0, BREAK_INTAKE
 
 
@@ -189,22 +188,3 @@ def test_the_environment_switch_turns_the_quiet_tick_off(fresh, monkeypatch):
 def test_the_kept_recordings_replay_the_same_through_the_quiet_tick(data_dir, name):
     inp = load_inputs(data_dir / name)
     _same(replay(inp, quiet=True), replay(inp, quiet=False))
-
-
-def test_the_compiled_run_is_checked_against_todays_sources_once_and_compiled_again_if_stale(
-        fresh, monkeypatch):
-    import tools.replay as tr
-    monkeypatch.setattr(tr, "_RUNS_CHECKED", [])
-    assert replay(fresh, quiet=True)["exact"] and tr._RUNS_CHECKED == [True]   # today's stamp
-    # a cached copy stamping another's sources: compiled again, then today's
-    stamps, compiled = iter([False, True]), []
-    monkeypatch.setattr(tr, "_RUNS_CHECKED", [])
-    monkeypatch.setattr(tr, "kernel_current", lambda ke: next(stamps))
-    monkeypatch.setattr(tr.quiet_ticks_nb, "recompile", lambda: compiled.append(True))
-    rep = replay(fresh, quiet=True)
-    assert compiled == [True] and rep["exact"] and rep["quiet_ticks"] > 0
-    # one that never stamps today's: refused, naming the fix, before any tick is run on it
-    monkeypatch.setattr(tr, "_RUNS_CHECKED", [])
-    monkeypatch.setattr(tr, "kernel_current", lambda ke: False)
-    with pytest.raises(RuntimeError, match="not today's sources'.*clear the numba cache"):
-        replay(fresh, quiet=True)

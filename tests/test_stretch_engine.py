@@ -228,34 +228,6 @@ def test_a_full_history_ring_breaks_to_python_which_grows_it(codes):
     assert codes[stretch.BREAK_PROPAGATE] >= 1
 
 
-def test_the_compiled_tick_stamps_todays_sources_and_its_probe_changes_nothing():
-    # every call stamps the kit with the CRC of the sources it was compiled from (a stale
-    # numba cache, keyed on its own file only, would stamp another's); the probe that
-    # checks it once a process changes nothing of the engine
-    _, _, n_quiet, eng = fly("paper-calm", 3.0, True)
-    assert n_quiet > 0 and stretch.kernel_current(eng._kit_arrays[0])
-    eng.end_stretch()
-    kit = eng.stretch_kit()
-    assert kit is not None
-    before = {k: _untimed(v) for k, v in snapshot(eng).parts.items()}
-    stretch.check_kernel(kit)
-    assert stretch.kernel_current(kit[8])
-    assert {k: _untimed(v) for k, v in snapshot(eng).parts.items()} == before
-
-
-def test_a_stale_compiled_tick_is_refused_not_made_into_objects():
-    # a driver's cached loop may hold a quiet tick compiled from older sources: it stamps
-    # another CRC (or none), and the engine refuses to make its ticks into objects
-    _, _, _, eng = fly("paper-calm", 3.0, True)
-    kit = eng.stretch_kit()
-    assert kit is not None
-    ke = kit[8]
-    ke[stretch.K_TICKS] += 1.0          # (a tick as an older copy leaves it: no stamp)
-    ke[stretch.K_STAMP] = 0.0
-    with pytest.raises(RuntimeError, match="other sources"):
-        eng.end_stretch()
-
-
 def test_link_disarmed_and_armed_again_between_quiet_ticks_stays_disarmed_with_zero_thrust():
     # the autopilot disarms for four ticks in the waves' current, then reports armed again
     # (no operator arm): the per-tick ladder sees the link's arm change in the calm's key and

@@ -211,17 +211,6 @@ def test_stretch_record_is_the_runs_tick_record():
     assert stretch_mod.RECORD_WIDTH == len(ENGINE_COLUMNS) + 12
 
 
-def test_compiled_loop_is_todays_sources():
-    """The driver's compiled loop stamps the sources it was compiled from (its callees' files
-    too, which numba's cache does not key on); a run's first stretch probes it."""
-    run_scenario(load_scenario("paper-calm"), 3, 5.0, keep_series=False, fidelity="fix",
-                 stretch=True)
-    assert stretch_mod._LOOP_CHECKED
-    assert stretch_mod.LOOP_STAMP == stretch_mod._sources_stamp(stretch_mod._LOOP_SOURCES)
-    assert {"core.engine.stretch", "core.fusion", "sim.simulator", "sim.sensors",
-            "sim.dynamics"} <= set(stretch_mod._LOOP_SOURCES)
-
-
 def test_recorded_run_ticks_one_by_one(tmp_path):
     """A recorded run has every tick in its recording: no stretch (the per-tick path whole)."""
     s = run_scenario(load_scenario("paper-calm"), 3, 3.0, record=str(tmp_path / "r.mcap"),

@@ -14,7 +14,7 @@ import pytest
 from sim.link import SimLink
 from sim.params import make_params
 from sim.scenario import PAPER_WAVES, build, parse_scenario
-from sim.simulator import (_K_OWED, _K_STAMP, SIM_NEAR, SIM_STALE, SIM_SONAR, SIM_STOP, SIM_TAU, SK_BUF, SK_CMD, SK_CTL, SK_SCHED,
+from sim.simulator import (_K_OWED, SIM_NEAR, SIM_SONAR, SIM_STOP, SIM_TAU, SK_BUF, SK_CMD, SK_CTL, SK_SCHED,
                            SK_ST, Simulator, kit_time_nb, send_tau_nb, sim_tick_nb)
 from sim.waves import ReflectedSea, RegularWave, medium_jonswap, numpy_sum_nb, wave_pressure_head_nb
 from sim.world import Current, Wall, World
@@ -348,25 +348,6 @@ def test_a_kit_runs_every_period_it_is_made_for_and_is_made_again_only_when_it_n
         link.note_stretch(kit)
     assert sim.state.tolist() == ref_sim.state.tolist() and _health(link) == _health(ref)
     assert sim_tick_nb(kit, rows) == SIM_STOP          # an ended kit runs nothing
-
-
-def test_a_kit_of_other_sources_than_the_compiled_calls_is_refused_and_nothing_changes():
-    """A compiled copy of the kit's calls built from other sources (a stale copy in another
-    module's numba cache) sees another stamp in the kit and refuses every period and command
-    (SIM_STALE), the state, the command and the log as they were."""
-    sim, link = _build()
-    _python_tick(link, 0)
-    kit = link.stretch_kit(PERIOD)
-    assert kit is not None
-    ctl = kit[SK_CTL]
-    ctl[_K_STAMP] += 1.0                 # (as a kit of other sources would read)
-    before = (sim.state.tolist(), kit[SK_CMD].tolist(), repr(ctl.tolist()))   # (a NaN in it)
-    assert sim_tick_nb(kit, np.empty((64, 8))) == SIM_STALE
-    assert send_tau_nb(kit, _command(0)) == SIM_STALE
-    assert (sim.state.tolist(), kit[SK_CMD].tolist(), repr(ctl.tolist())) == before
-    link.note_stretch(kit)
-    _python_tick(link, 1)
-    assert sim_tick_nb(link.stretch_kit(PERIOD), np.empty((64, 8))) >= 0   # a kit made again
 
 
 def test_a_kit_not_ended_is_refused_a_second_kit_so_no_period_is_lost():

@@ -23,16 +23,15 @@ from sim.scenario import build, load_scenario
 
 def warm_replay() -> None:
     """The replay's run of quiet ticks (tools.replay.quiet_ticks_nb) with a kit's types, on a
-    calm SERVOING engine's kit: its probe (``check_quiet_runs``: nothing ticked), which also
-    compiles it again where the cache holds an older quiet tick than today's sources."""
-    from tools.replay import check_quiet_runs
+    calm SERVOING engine's kit (``load_quiet_runs``: nothing ticked)."""
+    from tools.replay import load_quiet_runs
     sim, link, cfg = build(load_scenario("paper-calm"), 1, fidelity="fix")
     eng = Engine(link, cfg)
     eng.command({"op": "arm"})
     run_lockstep(eng, link, 1.0)
     kit = eng.stretch_kit()
     if kit is not None:
-        check_quiet_runs(kit)
+        load_quiet_runs(kit)
         eng.end_stretch()
 
 

@@ -12,3 +12,5 @@ it (tests/test_arrows.py). The console imports only the player, through one modu
 * :mod:`tools.jsonl` -- the reader of the JSON-lines dumps older versions wrote
 * :mod:`tools.oculus_import` -- ``sonarservo import oculus``: device data wrapped as a recording
 """
+
+import core.jitcache as _jitcache  # noqa: F401  (stale numba caches cleared first)

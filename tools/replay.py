@@ -59,7 +59,7 @@ import numpy as np
 from numba import njit
 
 from core.clock import warm_engine
-from core.engine.stretch import K_PROBE, K_STAMP, kernel_current, quiet_tick_nb
+from core.engine.stretch import quiet_tick_nb
 from core.jsonable import jsonable
 from core.messages import AttitudeSample, DepthSample, DvlSample, GyroSample
 from core.recording import codec
@@ -487,7 +487,7 @@ def _run(eng: Any, link: ReplayLink, col: _Collect, inputs: Inputs, apply: Calla
                 eng.recorder = col
             if kit is not None:
                 if warm_s < 0.0:   # the first kit loads the engine's compiled quiet tick and
-                    check_quiet_runs(kit)   # the compiled run (start-up: not the replay's)
+                    load_quiet_runs(kit)   # the compiled run (start-up: not the replay's)
                     warm_s = time.perf_counter() - w0
                 k, code = quiet_ticks_nb(kit, rows, spans, ts, i, ends[i], tau, recs)
                 if k:
@@ -565,37 +565,13 @@ def quiet_runs(inputs: Inputs) -> QuietRuns:
     return QuietRuns(ends, inputs.row_spans, ts, np.zeros((n, 9)))
 
 
-#: whether this process's :func:`quiet_ticks_nb` was checked against today's sources
-_RUNS_CHECKED: list = []
-
-
-def check_quiet_runs(kit: tuple) -> None:
-    """Probe :func:`quiet_ticks_nb` on the engine's ``kit`` (once a process; the call that
-    loads it): numba keys its cache on this file only, so a cached copy may hold an older
-    :func:`core.engine.stretch.quiet_tick_nb` than today's. The probe (a call that only
-    stamps the kit with the sources it was compiled from, ``K_STAMP``: an older copy finds a
-    time before the estimator's history and stops there) tells; on another's stamp it is
-    compiled again (:func:`core.engine.stretch.check_kernel`'s rule for the engine's own).
-
-    Raises
-    ------
-    RuntimeError
-        If even a fresh compilation does not stamp today's sources.
-    """
-    if _RUNS_CHECKED:
-        return
-    ke = kit[8]
-    rows, spans, ts = np.zeros((1, ROW_COLUMNS)), np.zeros((1, 2), dtype=np.int64), np.full(1, -math.inf)
-    for _ in range(2):
-        ke[K_STAMP], ke[K_PROBE] = 0.0, 1.0
-        quiet_ticks_nb(kit, rows, spans, ts, 0, 1, np.zeros(4), np.zeros((1, 9)))
-        ke[K_PROBE] = 0.0
-        if kernel_current(ke):
-            _RUNS_CHECKED.append(True)
-            return
-        quiet_ticks_nb.recompile()
-    raise RuntimeError("tools.replay.quiet_ticks_nb: its compiled code is not today's sources' "
-                       "(clear the numba cache: the __pycache__ folders)")
+def load_quiet_runs(kit: tuple) -> None:
+    """Load :func:`quiet_ticks_nb` for the engine's ``kit`` (its compiled code, from numba's
+    cache or compiled) by a call that runs no tick: the replay's start-up, not its timed run.
+    (A stale cache of it, one of its callees' files changed since, is cleared once a process
+    at import: core.jitcache.)"""
+    quiet_ticks_nb(kit, np.zeros((1, ROW_COLUMNS)), np.zeros((1, 2), dtype=np.int64),
+                   np.zeros(1), 0, 0, np.zeros(4), np.zeros((1, 9)))
 
 
 @njit(cache=True)

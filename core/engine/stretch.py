@@ -71,9 +71,7 @@ from __future__ import annotations
 
 import math
 import os
-import sys
 import time
-import zlib
 
 import numpy as np
 from numba import njit
@@ -118,39 +116,18 @@ KIND_DVL, KIND_GYRO, KIND_ATT, KIND_DEPTH = 0.0, 1.0, 2.0, 3.0
 #: (K_RESUME: 1.0, the next call goes on with its tick from the ladder's calm, its intake and
 #: estimate done, its health check run in Python; K_LAW_TAU: 4 floats, a broken tick's law's
 #: thrust)
-#: K_STAMP: every call writes :data:`STAMP` there (a compiled copy made from other sources
-#: writes another, or nothing: :func:`kernel_current`); K_PROBE: 1.0, a call only stamps
-K_STAMP, K_PROBE = K_LAW_TAU + 4, K_LAW_TAU + 5
 #: K_HOLD: 1.0, the law holds off the last known wall on dead reckoning (LostWall's
 #: ``_hold_off``: x_d the hold-off distance, the journal's tick taken after the law);
 #: K_STANDOFF its standoff, m; K_HOLD_XD the tick's hold-off distance, m
-K_HOLD, K_STANDOFF, K_HOLD_XD = K_PROBE + 1, K_PROBE + 2, K_PROBE + 3
+K_HOLD, K_STANDOFF, K_HOLD_XD = K_LAW_TAU + 4, K_LAW_TAU + 5, K_LAW_TAU + 6
 #: K_NO_LOOK: 1.0, the calm has no tick look (the lost-wall FAILSAFE's hold: the law alone)
 K_NO_LOOK = K_HOLD_XD + 1
 K_SIZE = K_NO_LOOK + 1
 #: the loop-period ring's length (``_Stats.period``'s: its last ``n`` ticks)
 PERIOD_RING = 500
 
-#: the sources the compiled quiet tick is made of (its own and its callees' files), their
-#: CRC-32 as a float: written by every call into the kit (``K_STAMP``). numba keys a cached
-#: function on its own file only, so a cache of :func:`quiet_tick_nb` (or of a driver's loop
-#: calling it) made before one of these files changed runs the old code: the stamp it writes
-#: is then another (:func:`kernel_current`; ``Engine.stretch_kit`` checks once a process and
-#: compiles it again)
-_SOURCES = ("core.engine.stretch", "core.fusion", "core.fossen", "core.control", "core.blas",
-            "core.actuator_monitor", "core.tuning", "core.engine.machine")
-
-
-def _sources_stamp() -> float:
-    crc = 0
-    for name in _SOURCES:
-        path = sys.modules[name].__file__   # (each imported by now: this module's imports)
-        with open(path, "rb") as fh:
-            crc = zlib.crc32(fh.read(), crc)
-    return float(crc)
-
-
-STAMP = _sources_stamp()
+#: (a stale numba cache of this module's kernels or of a driver's loop calling them, one of
+#: their callees' files changed since: cleared once a process at import, core.jitcache)
 
 
 @njit(cache=True)
@@ -204,10 +181,6 @@ def quiet_tick_nb(ek, rows: np.ndarray, m: int, t: float, tau_out: np.ndarray,
         :data:`QUIET`, or the stage code the Python continues from (``Engine.finish_tick``).
     """
     st, ring, mbuf, mst, mk, work, law, seg, ke, last, per = ek
-    ke[K_STAMP] = STAMP
-    if ke[K_PROBE] != 0.0:   # (kernel_current's probe: nothing else)
-        ke[K_PROBE] = 0.0
-        return QUIET
     if ke[K_RESUME] != 0.0:   # (the tick goes on after its health check: Engine.finish_tick)
         ke[K_RESUME] = 0.0
         return _quiet_after_health(st, mbuf, mst, mk, work, law, seg, ke, per, t, tau_out,
@@ -329,10 +302,6 @@ def _quiet_after_health(st, mbuf, mst, mk, work, law, seg, ke, per, t, tau_out, 
     return QUIET
 
 
-#: the compiled quiet tick itself (check_kernel probes and compiles this one, whatever the
-#: module's name is bound to)
-_QUIET_TICK_NB = quiet_tick_nb
-
 _dvl_sample = slot_maker(DvlSample)
 _gyro_sample = slot_maker(GyroSample)
 _attitude_sample = slot_maker(AttitudeSample)
@@ -391,46 +360,6 @@ def stretch_enabled() -> bool:
     """The stretch's one switch: off when the environment's ``SONARSERVO_STRETCH`` is ``0``
     (every driver then ticks the Python way: the equivalence tests run both)."""
     return os.environ.get("SONARSERVO_STRETCH", "1") != "0"
-
-
-def kernel_current(ke: np.ndarray) -> bool:
-    """Whether the compiled quiet tick that last ran on the kit figures ``ke`` was made from
-    today's sources (:data:`STAMP`): a driver's compiled loop checks it after a stretch (its
-    own cached copy of :func:`quiet_tick_nb` may be older than this module)."""
-    return ke[K_STAMP] == STAMP
-
-
-def _stale() -> None:
-    raise RuntimeError("a compiled quiet tick made from other sources ran on the engine's kit "
-                       "(a numba cache older than core/engine/stretch.py or its callees: a "
-                       "driver's cached loop; clear the __pycache__ folders)")
-
-
-#: whether this process's :func:`quiet_tick_nb` was checked against :data:`STAMP`
-_KERNEL_CHECKED: list = []
-
-
-def check_kernel(kit: tuple) -> None:
-    """Probe :func:`quiet_tick_nb` on ``kit`` (a call that only stamps: harmless for an older
-    compiled copy too, which finds a time before the estimator's history and stops there);
-    compiled again from today's sources when its stamp is another's (a stale numba cache).
-
-    Raises
-    ------
-    RuntimeError
-        If even a fresh compilation does not stamp :data:`STAMP`.
-    """
-    ke = kit[8]
-    for attempt in range(2):
-        ke[K_STAMP], ke[K_PROBE] = 0.0, 1.0
-        _QUIET_TICK_NB(kit, np.zeros((1, ROW_COLUMNS)), 0, -math.inf, np.zeros(4), np.zeros(9))
-        ke[K_PROBE] = 0.0
-        if ke[K_STAMP] == STAMP:
-            _KERNEL_CHECKED.append(True)
-            return
-        _QUIET_TICK_NB.recompile()
-    raise RuntimeError("core.engine.stretch.quiet_tick_nb: its compiled code is not today's "
-                       "sources' (clear the numba cache: the __pycache__ folders)")
 
 
 _perf_counter = time.perf_counter
@@ -534,9 +463,6 @@ class Stretch:
         ke[:] = 0.0
         kit = (fu._st, fu._ring, mon._buf, mon._st, mon._k, f._work, f._law_k()[4], ls[2], ke,
                arrays[1], arrays[2])
-        if not _KERNEL_CHECKED:
-            check_kernel(kit)
-            ke[:] = 0.0
         ke[K_UNTIL], ke[K_NEAR_MIN], ke[K_NEAR_MAX] = calm.until, calm.near_min, calm.near_max
         ke[K_CREDIBLE] = -1.0 if calm.credible is None else (1.0 if calm.credible else 0.0)
         ke[K_LOST_TIMEOUT] = self.config.lost_wall_timeout_s
@@ -622,8 +548,6 @@ class Stretch:
         ke = kit[8].tolist()
         fu = self.fusion
         seen = self._kit_seen
-        if (ke[K_CALLS] > seen or ke[K_TICKS] > self._kit_synced) and ke[K_STAMP] != STAMP:
-            _stale()
         # the intake's objects (also of a broken tick's intake: its stage goes on from them)
         if ke[K_CALLS] > seen:
             self._kit_seen = ke[K_CALLS]
@@ -688,8 +612,6 @@ class Stretch:
         if kit is None:
             raise RuntimeError("finish_tick: no stretch under way (stretch_kit made none)")
         ke = kit[8]
-        if ke[K_STAMP] != STAMP:
-            _stale()
         t = float(ke[K_T])
         c0 = _perf_counter()
         fu = self.fusion
