@@ -242,3 +242,50 @@ def test_link_disarmed_and_armed_again_between_quiet_ticks_stays_disarmed_with_z
     _, n, eng = assert_same_flight("paper-waves", 12.0, at={400: disarm, 404: arm})
     assert eng.mode == "DISARMED" and not eng.armed
     assert np.all(eng.tau == 0.0)
+
+
+def _fly_reading(quiet: bool, seconds: float, ticks) -> list:
+    """paper-calm flown per tick, or (``quiet``) as a compiled driver flies it: the kit's
+    quiet ticks one after another, no object made between them (a broken tick finished by
+    ``finish_tick``); the telemetry read before each of ``ticks``."""
+    keys = ("t", "mode", "estimate", "errors", "tau", "tau_i", "saturated")
+    _, link, cfg = build(load_scenario("paper-calm"), 3, "fix")
+    polled = Polled(link)
+    eng = Engine(polled, cfg)
+    assert eng.command({"op": "arm"})["ok"]
+    seen, rows, n_quiet = [], np.zeros((16, 8)), 0
+    for k in range(int(round(seconds / cfg.period_s))):
+        if k in ticks:
+            tel = eng.telemetry()
+            seen.append({key: tel[key] for key in keys})
+        link.advance(cfg.period_s)
+        if not quiet:
+            eng.tick()
+            continue
+        samples = link.poll()
+        got = rows_of_samples(samples, rows)
+        kit = eng.stretch_kit() if got is not None else None
+        if kit is None:
+            polled.__dict__["pending"] = samples
+            eng.tick()
+            continue
+        rows, m = got
+        tau = np.empty(4)
+        code = stretch.quiet_tick_nb(kit, rows, m, float(link.now()), tau, np.empty(9))
+        if code:
+            eng.finish_tick(code, rows, m)
+        else:
+            polled.send_tau(tau)
+            n_quiet += 1
+    assert not quiet or n_quiet > 100
+    return seen
+
+
+def test_telemetry_read_mid_stretch_shows_the_stretch_last_tick_not_the_last_python_one():
+    # a console reading the engine's telemetry between two quiet ticks of a compiled driver
+    # sees the clock, estimate, errors and thrust of the per-tick path's engine at that tick
+    # (end_stretch first, as snapshot does); without it the last Python tick's would show
+    ticks = (140, 160, 230)
+    quiet, per_tick = _fly_reading(True, 5.0, ticks), _fly_reading(False, 5.0, ticks)
+    assert repr(quiet) == repr(per_tick)
+    assert all(s["mode"] == "SERVOING" for s in quiet)

@@ -82,7 +82,13 @@ class Telemetry:
                 "points_inlier": fix.inlier_mask}
 
     def telemetry(self) -> dict:
-        """JSON-able snapshot of the engine (schema in docs/ARCHITECTURE.md and the module docstring)."""
+        """JSON-able snapshot of the engine (schema in docs/ARCHITECTURE.md and the module
+        docstring); a quiet stretch under way made into its objects first (as ``snapshot``:
+        ``Engine.end_stretch``), so a reader mid-stretch sees its last tick, not the last
+        Python tick's."""
+        end = getattr(self, "end_stretch", None)
+        if end is not None:
+            end()
         links = {}
         try:
             for name, h in self.link.health().items():
