@@ -5,7 +5,7 @@ Flies a scenario at fix fidelity twice from the same seed:
 1. the Python way, ``Engine.tick`` every tick (each call timed on the thread's CPU clock), the
    samples of every tick kept as the sensors' rows;
 2. in stretches, as a compiled driver loop runs them: from a tick on which the engine gives a
-   kit (``Engine.stretch_kit``), up to ``Engine.stretch_bound`` ticks without a sonar sample
+   kit (``Engine.stretch_kit``), up to the calm's deadline, the ticks without a sonar sample
    run in ONE compiled loop over the kept rows (:func:`run_stretch`: ``quiet_tick_nb`` a tick),
    then ``Engine.end_stretch`` (the Python objects), and a tick that breaks finished by
    ``Engine.finish_tick``; the simulator is stepped with each tick's thrust outside the

@@ -263,8 +263,8 @@ class SimLink:
         """The simulator's kit for a stretch of control periods of ``period`` s
         (:meth:`sim.simulator.Simulator.stretch_kit`: :func:`sim.simulator.sim_tick_nb`,
         :func:`sim.simulator.send_tau_nb`), or None: the link closed, samples waiting to be
-        polled (the simulator's made before the kit, or handed back, :meth:`hand_rows`: their
-        poll comes first), a fault injector not
+        polled (the simulator's made before the kit: their poll comes first), a fault
+        injector not
         quiet now (:meth:`sim.faults.FaultInjector.quiet_until`), or no stretch on the
         simulator. The kit stops before a period that reaches the injector's next change.
         The times not yet counted for health are counted first (the kit's are counted
@@ -327,17 +327,6 @@ class SimLink:
             raise RuntimeError(f"link health: a device's row of times is full "
                                f"({self._times_buf.shape[1]} times; not widened for {m} new)")
         self._held = held
-
-    def hand_rows(self, rows: np.ndarray, m: int) -> None:
-        """A stretch's broken tick: the sensors' rows ``rows[:m]`` that :func:`sim.simulator.
-        sim_tick_nb` wrote for it, as the sample objects :meth:`poll` would have returned
-        (:meth:`sim.sensors.SensorSuite.rows_samples`, through the fault filter as
-        :meth:`advance` passes them), waiting in the link's queue for the next poll; their
-        times are the kit's log's (:meth:`note_stretch`), not counted again."""
-        samples = self.sim.sensors.rows_samples(rows, m, False)    # (depth rows finished)
-        if self.faults is not None and samples:
-            samples = self.faults.filter(samples)
-        self._queue.extend(samples)
 
     def _collect(self) -> None:
         new = self.sim.drain()

@@ -567,8 +567,7 @@ class SensorSuite:
 
     def rows_samples(self, out: np.ndarray, m: int, head: bool | None = None) -> list[Sample]:
         """The sample objects of the rows ``out[:m]`` (:func:`sensor_ticks_nb`'s, the columns
-        of :data:`_ROW`), in their order: :meth:`samples_after`'s, and a stretch's broken
-        tick's (:meth:`sim.link.SimLink.hand_rows`). ``head``: whether the depth rows are
+        of :data:`_ROW`), in their order: :meth:`samples_after`'s. ``head``: whether the depth rows are
         left without the waves' dynamic head (:meth:`_depth_with_head`); None: as this
         suite's rows are (a stretch's kit gives them finished: False)."""
         samples: list[Sample] = []

@@ -18,19 +18,20 @@ stretch's end (``SimLink.note_stretch``, ``Engine.end_stretch``, the run's ``on_
 completes its tick exactly as the Python path would, or returns a code and the Python path
 finishes the tick: the simulator's (``m < 0``) having changed nothing, so the driver runs
 ``link.advance`` + ``engine.tick`` + ``on_tick`` for that tick; the engine's (``code > 0``) at
-a stage boundary, so the driver hands the tick's rows to the link as sample objects
-(``SimLink.hand_rows``) and ``Engine.finish_tick`` completes the tick. Every JSON field but
+a stage boundary, so the driver hands the tick's rows to ``Engine.finish_tick``, which makes
+the samples the tick's intake still needs from them and completes the tick. Every JSON field but
 the timing ones and every series value are then those of the per-tick path
 (tests/test_stretch_run.py runs both).
 
 A stretch's length is bounded before it starts, in Python, by the events known ahead: the
 simulator's (``SimLink.stretch_bound``: the next sonar capture or delivery, a fault's next
 change), the run's (``on_tick.stretch_room``: the schedule's next item, the block flush, the
-series' end) and the run's end. The engine's events known ahead (``Engine.stretch_bound``: the
-health check at 4 Hz, the calm's ``until``) do not bound it: its compiled tick checks them
-itself and breaks there at its ladder's stage (``BREAK_CALM``), so that tick's intake and
-estimate are done compiled and ``Engine.finish_tick`` does only the ladder on: cheaper than a
-whole per-tick tick (paper-calm at fix fidelity: 0.289 against 0.316 s CPU for 60 s). A stretch is used only where it is exact: the kits say None (a
+series' end) and the run's end. The engine's events known ahead (the health check at 4 Hz,
+the calm's ``until``) do not bound it: its compiled tick checks them itself and breaks there
+(the health check: ``BREAK_HEALTH``, "engine 6", after its intake and estimate, which are done
+compiled; ``Engine.finish_tick`` runs the check in Python and the tick goes on compiled; the
+calm's end or a watch failing: ``BREAK_CALM``, "engine 3", the ladder on in Python): cheaper
+than a whole per-tick tick (paper-calm at fix fidelity: 0.289 against 0.316 s CPU for 60 s). A stretch is used only where it is exact: the kits say None (a
 recorder, an ident, an open tuning segment, ...) and a run whose ``on_tick`` cannot take a
 stretch's records gets none.
 
@@ -39,7 +40,6 @@ per-tick path, :func:`core.clock.run_lockstep`, unchanged.
 """
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
@@ -47,12 +47,10 @@ import numpy as np
 from numba import njit
 
 from core.clock import run_lockstep as run_per_tick
-from core.engine.stretch import quiet_tick_nb
+from core.engine.stretch import quiet_tick_nb, stretch_enabled
 from core.link import make_safe
 from sim.simulator import SK_BUF, kit_time_nb, send_tau_nb, sim_tick_nb
 
-#: the environment variable that turns stretches off ("0") for every run of the process
-STRETCH_ENV = "SONARSERVO_STRETCH"
 #: the longest stretch, ticks (its records' block; the run's block flush bounds it too)
 STRETCH_MAX = 500
 #: a stretch tick's record: the floats the run's ``on_tick`` puts a tick (sim.experiments.run:
@@ -70,14 +68,6 @@ ROWS_PER_TICK = 64
 ROW_WIDTH = 8
 
 
-def stretch_enabled(stretch: bool | None = None) -> bool:
-    """Whether a run uses stretches: ``stretch`` if given, else not when the environment's
-    :data:`STRETCH_ENV` is "0"."""
-    if stretch is not None:
-        return bool(stretch)
-    return os.environ.get(STRETCH_ENV, "1").strip() != "0"
-
-
 @dataclass
 class StretchStats:
     """What a run's ticks did: how many ran in stretches, and why the others did not.
@@ -88,8 +78,8 @@ class StretchStats:
     delivery; "sim kit": the simulator gave none; "run": the run's schedule item, block flush
     or first tick is this tick; "fault": a fault is on or its re-arm window open; "break": a
     stretch's tick a kit gave back, finished in Python). ``breaks`` counts those by the kit's
-    code ("engine 3": core.engine.stretch.BREAK_CALM, the health check or a watch; "engine 5":
-    BREAK_LAW, a saturated axis; "sim -1": sim.simulator.SIM_SONAR ...; "send": the command
+    code ("engine 3": core.engine.stretch.BREAK_CALM, the calm's end or a watch failing;
+    "engine 6": BREAK_HEALTH, the 4 Hz health check; "engine 5": BREAK_LAW, a saturated axis; "sim -1": sim.simulator.SIM_SONAR ...; "send": the command
     the simulator's send_tau_nb refused)."""
 
     ticks: int = 0
@@ -220,7 +210,10 @@ def run_lockstep(engine: Any, simlink: Any, duration: float,
     :func:`stretch_enabled`'s answer. ``stats``: filled with the ticks' share in stretches
     and the reasons of the others (:class:`StretchStats`).
     """
-    kits = _Kits(engine, simlink) if stretch_enabled(stretch) else None
+    on = stretch_enabled(stretch)
+    if hasattr(engine, "stretch_kit"):
+        engine.stretch_on = on   # (the engine's own switch too: off, it asks for no kit)
+    kits = _Kits(engine, simlink) if on else None
     hooks_ok = on_tick is None or (hasattr(on_tick, "on_stretch") and hasattr(on_tick, "stretch_room"))
     if kits is None or not kits.ok or not hooks_ok:
         n = run_per_tick(engine, simlink, duration, on_tick)

@@ -16,9 +16,10 @@ import numpy as np
 import pytest
 
 import sim.stretch as stretch_mod
+from core.engine import Engine
 from sim.experiments import campaign
 from sim.experiments.run import run_scenario
-from sim.scenario import BUILTINS, load_scenario, parse_scenario
+from sim.scenario import BUILTINS, build, load_scenario, parse_scenario
 
 #: the summary's fields that differ between the two paths: the timing ones and ``stretch``
 TIMING = {"wall_time_s", "realtime_factor", "cpu_time_s", "realtime_factor_cpu", "stretch"}
@@ -143,13 +144,28 @@ def test_kits_that_always_break_give_todays_run(monkeypatch):
     assert st["python_ticks"]["break"] + st["python_ticks"].get("run", 0) == 500
 
 
-def test_switch_off_by_environment(monkeypatch):
-    monkeypatch.setenv(stretch_mod.STRETCH_ENV, "0")
-    assert not stretch_mod.stretch_enabled()
-    assert stretch_mod.stretch_enabled(True)
-    monkeypatch.setenv(stretch_mod.STRETCH_ENV, "1")
-    assert stretch_mod.stretch_enabled()
-    assert not stretch_mod.stretch_enabled(False)
+def test_switch_off_by_environment_one_rule_for_every_driver(monkeypatch):
+    """One switch (core.engine.stretch.stretch_enabled) for the run's driver, the replay and
+    the engine: "0" (blanks around it too) turns it off, a keyword overrides it."""
+    import tools.replay as tr
+    from core.engine import stretch as es
+    assert stretch_mod.stretch_enabled is es.stretch_enabled is tr.quiet_enabled
+    for value, on in (("0", False), (" 0\n", False), ("1", True), ("", True)):
+        monkeypatch.setenv(es.STRETCH_ENV, value)
+        assert es.stretch_enabled() is on
+        assert es.stretch_enabled(True) and not es.stretch_enabled(False)
+
+
+def test_run_lockstep_hands_its_switch_to_the_engine(monkeypatch):
+    """stretch=False: the engine's own switch is off too (it asks for no kit a tick)."""
+    monkeypatch.delenv("SONARSERVO_STRETCH", raising=False)
+    sim, link, cfg = build(load_scenario("paper-calm"), 3, fidelity="fix")
+    eng = Engine(link, cfg)
+    eng.command({"op": "arm"})
+    stretch_mod.run_lockstep(eng, link, 0.2, stretch=False)
+    assert eng.stretch_on is False and eng.stretch_kit() is None
+    stretch_mod.run_lockstep(eng, link, 0.2, stretch=True)
+    assert eng.stretch_on is True
 
 
 class _PythonKits:

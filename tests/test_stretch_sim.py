@@ -93,12 +93,23 @@ def _python_tick(link: SimLink, k: int) -> list:
     return samples
 
 
+def _hand_rows(link, rows, m) -> None:
+    """The sensors' rows ``rows[:m]`` as the sample objects ``poll`` returns (the suite's
+    ``rows_samples``, through the link's fault filter as ``advance`` passes them), queued on
+    the link; their times are the kit's log's, not counted again."""
+    samples = link.sim.sensors.rows_samples(rows, m, False)
+    if link.faults is not None and samples:
+        samples = link.faults.filter(samples)
+    link._queue.extend(samples)
+
+
 def _run_both(ticks: int, text: str = TEXT, fidelity: str = "fix", bounded: bool = True,
               make=None):
     """The same run stepped both ways, compared every tick; returns what the stretches did.
     ``bounded``: each stretch as long as the link's bound, else until the kit refuses;
     ``make``: the (simulator, link) builder (else the scenario ``text``'s). Each period's
-    samples the kit's way are its rows handed to the link (``hand_rows``) and polled."""
+    samples the kit's way are its rows made into samples and queued on the link
+    (:func:`_hand_rows`) and polled."""
     make = make or (lambda: _build(text, fidelity))
     ref_sim, ref = make()
     sim, link = make()
@@ -127,7 +138,7 @@ def _run_both(ticks: int, text: str = TEXT, fidelity: str = "fix", bounded: bool
             if m < 0:
                 codes[m] = codes.get(m, 0) + 1
                 break
-            link.hand_rows(rows, m)          # (as an engine's broken tick takes them)
+            _hand_rows(link, rows, m)        # (as an engine's broken tick takes them)
             samples = link.poll()
             t = kit_time_nb(kit)
             assert send_tau_nb(kit, _command(k)) == 0

@@ -47,7 +47,6 @@ import csv
 import gc
 import json
 import math
-import os
 import sys
 import tempfile
 import time
@@ -59,7 +58,7 @@ import numpy as np
 from numba import njit
 
 from core.clock import warm_engine
-from core.engine.stretch import quiet_tick_nb
+from core.engine.stretch import quiet_tick_nb, stretch_enabled
 from core.jsonable import jsonable
 from core.messages import AttitudeSample, DepthSample, DvlSample, GyroSample
 from core.recording import codec
@@ -589,10 +588,9 @@ def quiet_ticks_nb(kit, rows: np.ndarray, spans: np.ndarray, ts: np.ndarray, i: 
     return j - i, 0
 
 
-def quiet_enabled(quiet: bool | None = None) -> bool:
-    """Whether a replay uses the engine's quiet tick: ``quiet`` if given, else unless the
-    environment's ``SONARSERVO_STRETCH`` is ``0`` (the stretch's one switch)."""
-    return os.environ.get("SONARSERVO_STRETCH", "1") != "0" if quiet is None else bool(quiet)
+#: whether a replay uses the engine's quiet tick: ``quiet`` if given, else the environment's
+#: (the stretch's one switch, core.engine.stretch.stretch_enabled)
+quiet_enabled = stretch_enabled
 
 
 def parse_sets(items: list[str]) -> dict:

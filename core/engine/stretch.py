@@ -356,10 +356,28 @@ def rows_of_samples(samples, rows: np.ndarray | None = None) -> tuple[np.ndarray
     return rows, m
 
 
-def stretch_enabled() -> bool:
-    """The stretch's one switch: off when the environment's ``SONARSERVO_STRETCH`` is ``0``
-    (every driver then ticks the Python way: the equivalence tests run both)."""
-    return os.environ.get("SONARSERVO_STRETCH", "1") != "0"
+#: the environment variable that turns stretches off ("0") for every driver of the process
+STRETCH_ENV = "SONARSERVO_STRETCH"
+
+
+def stretch_enabled(stretch: bool | None = None) -> bool:
+    """The stretch's one switch, for every driver (the lockstep run's, the replay's, the
+    engine's own): ``stretch`` if given, else off when the environment's :data:`STRETCH_ENV`
+    is ``0`` (blanks around it ignored; every driver then ticks the Python way: the
+    equivalence tests run both).
+
+    Parameters
+    ----------
+    stretch : bool or None
+        The caller's keyword; None for the environment's answer.
+
+    Returns
+    -------
+    bool
+    """
+    if stretch is not None:
+        return bool(stretch)
+    return os.environ.get(STRETCH_ENV, "1").strip() != "0"
 
 
 _perf_counter = time.perf_counter
@@ -519,21 +537,6 @@ class Stretch:
             return 0.0, 0.0, 0.0, True, (0.0 if fs.action == "surface" else None)
         return None
 
-    def stretch_bound(self, t: float) -> int:
-        """How many ticks from ``t`` (s, the next tick's time) on the stretch may run before
-        an engine event known now: the calm's deadline (0: no calm). A data event, a watch
-        failing, breaks a tick instead, and so does the 4 Hz health check
-        (:data:`BREAK_HEALTH`: :meth:`finish_tick` runs it and goes on compiled; the link's
-        health must then be up to date with the stretch's rows). The compiled tick checks the
-        deadline itself too: the bound is where a driver may stop, not a guard."""
-        calm = self._calm
-        if calm is None:
-            return 0
-        end = calm.until
-        dt = self.config.period_s
-        n = (end - t) / dt
-        return max(0, int(math.ceil(n)) - 1) if math.isfinite(n) else 1 << 30
-
     def end_stretch(self) -> None:
         """The Python objects of the stretch's ticks so far made from its kit, as the
         per-tick path leaves them after its last completed tick: the engine's clock, the
@@ -607,7 +610,13 @@ class Stretch:
         """The tick :func:`quiet_tick_nb` broke with ``code`` (its stage, :data:`STAGES`)
         finished in Python from that stage, as ``Engine.tick`` does it (its samples made
         from ``rows[:m]`` where the intake is still to do), its thrust sent through the link;
-        the stretch ended first (:meth:`end_stretch`) and the kit dropped. Returns tau (4,)."""
+        the stretch ended first (:meth:`end_stretch`) and the kit dropped. Returns tau (4,).
+
+        The samples are made from the rows as they are, without the link's fault filter
+        (``SimLink.advance`` passes its samples through ``faults.filter``): exact only because
+        a stretch runs only while the faults are quiet (``SimLink.stretch_kit`` gives no kit
+        otherwise: ``sim.faults.FaultInjector.quiet_until``), when the filter passes them
+        unchanged."""
         kit = self._kit
         if kit is None:
             raise RuntimeError("finish_tick: no stretch under way (stretch_kit made none)")
