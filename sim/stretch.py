@@ -40,6 +40,7 @@ per-tick path, :func:`core.clock.run_lockstep`, unchanged.
 """
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
@@ -87,6 +88,11 @@ class StretchStats:
     stretches: int = 0
     python: dict = field(default_factory=dict)
     breaks: dict = field(default_factory=dict)
+    #: the wall and CPU seconds the process's first stretch spent loading the compiled loop
+    #: (numba's cache: start-up, not the run's; a run's timing leaves them out, as the
+    #: replay leaves out its warm_s); 0 once loaded
+    warm_s: float = 0.0
+    warm_cpu_s: float = 0.0
 
     def as_json(self) -> dict:
         """The run's JSON ``stretch`` field (timing-like: not compared between the paths)."""
@@ -234,6 +240,10 @@ def run_lockstep(engine: Any, simlink: Any, duration: float,
     return n
 
 
+#: whether this process's compiled loop was loaded (:attr:`StretchStats.warm_s`)
+_LOOP_LOADED: list = []
+
+
 def _run(engine: Any, link: Any, kits: _Kits, n: int, period: float,
          on_tick: Any, st: StretchStats) -> None:
     """The loop: stretches where the kits and the run allow, the per-tick path between."""
@@ -297,6 +307,12 @@ def _run(engine: Any, link: Any, kits: _Kits, n: int, period: float,
             k += 1
             continue
         if loop is not None:
+            if not _LOOP_LOADED:   # (a call with no tick loads the loop and its callees)
+                w0, c0 = time.perf_counter(), time.process_time()
+                loop(sk, ek, rows, 0, tau, rec, sp, recs, out)
+                _LOOP_LOADED.append(True)
+                st.warm_s += time.perf_counter() - w0
+                st.warm_cpu_s += time.process_time() - c0
             loop(sk, ek, rows, bound, tau, rec, sp, recs, out)
         else:
             _python_loop(kits, sk, ek, rows, bound, tau, rec, sp, recs, out, state)

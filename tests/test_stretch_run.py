@@ -254,3 +254,17 @@ def test_refused_stretches_asked_seldom(monkeypatch):
     assert s["stretch"]["python_ticks"]["sim bound"] == n
     idle = stretch_mod.IDLE_TICKS      # every tick of the first IDLE, then one in IDLE
     assert len(asked) == idle + (n - idle) // idle < 0.2 * n
+
+
+def test_the_compiled_loop_is_loaded_once_a_process_outside_the_runs_timing():
+    """The process's first stretch loads the compiled loop by a call with no tick, its time
+    kept apart (StretchStats.warm_s, left out of the run's timing); later runs load nothing."""
+    first, again = stretch_mod.StretchStats(), stretch_mod.StretchStats()
+    for st in (first, again):
+        sim, link, cfg = build(load_scenario("paper-calm"), 3, fidelity="fix")
+        eng = Engine(link, cfg)
+        eng.command({"op": "arm"})
+        stretch_mod.run_lockstep(eng, link, 4.0, stretch=True, stats=st)
+        assert st.stretched > 0
+    assert stretch_mod._LOOP_LOADED and again.warm_s == again.warm_cpu_s == 0.0
+    assert first.warm_s >= 0.0

@@ -507,8 +507,9 @@ def _run(scenario: Any, seed: int | None, duration: float | None, record: str | 
         ticks = run_lockstep(engine, link, dur, on_tick,
                              stretch if rec is None and ident_ticks is None else False, stretch_stats)
     finally:
-        wall_time = time.perf_counter() - w0
-        cpu_time = time.process_time() - c0
+        # (the process's first stretch loads the compiled loop: start-up, left out)
+        wall_time = time.perf_counter() - w0 - stretch_stats.warm_s
+        cpu_time = time.process_time() - c0 - stretch_stats.warm_cpu_s
     flush_rows()
     rows = rows[:min(k, n)]
     t = rows[:, 0]
