@@ -18,19 +18,20 @@ stretch's end (``SimLink.note_stretch``, ``Engine.end_stretch``, the run's ``on_
 completes its tick exactly as the Python path would, or returns a code and the Python path
 finishes the tick: the simulator's (``m < 0``) having changed nothing, so the driver runs
 ``link.advance`` + ``engine.tick`` + ``on_tick`` for that tick; the engine's (``code > 0``) at
-a stage boundary, so the driver hands the tick's rows to the link as sample objects
-(``SimLink.hand_rows``) and ``Engine.finish_tick`` completes the tick. Every JSON field but
+a stage boundary, so the driver hands the tick's rows to ``Engine.finish_tick``, which makes
+the samples the tick's intake still needs from them and completes the tick. Every JSON field but
 the timing ones and every series value are then those of the per-tick path
 (tests/test_stretch_run.py runs both).
 
 A stretch's length is bounded before it starts, in Python, by the events known ahead: the
 simulator's (``SimLink.stretch_bound``: the next sonar capture or delivery, a fault's next
 change), the run's (``on_tick.stretch_room``: the schedule's next item, the block flush, the
-series' end) and the run's end. The engine's events known ahead (``Engine.stretch_bound``: the
-health check at 4 Hz, the calm's ``until``) do not bound it: its compiled tick checks them
-itself and breaks there at its ladder's stage (``BREAK_CALM``), so that tick's intake and
-estimate are done compiled and ``Engine.finish_tick`` does only the ladder on: cheaper than a
-whole per-tick tick (paper-calm at fix fidelity: 0.289 against 0.316 s CPU for 60 s). A stretch is used only where it is exact: the kits say None (a
+series' end) and the run's end. The engine's events known ahead (the health check at 4 Hz,
+the calm's ``until``) do not bound it: its compiled tick checks them itself and breaks there
+(the health check: ``BREAK_HEALTH``, "engine 6", after its intake and estimate, which are done
+compiled; ``Engine.finish_tick`` runs the check in Python and the tick goes on compiled; the
+calm's end or a watch failing: ``BREAK_CALM``, "engine 3", the ladder on in Python): cheaper
+than a whole per-tick tick (paper-calm at fix fidelity: 0.289 against 0.316 s CPU for 60 s). A stretch is used only where it is exact: the kits say None (a
 recorder, an ident, an open tuning segment, ...) and a run whose ``on_tick`` cannot take a
 stretch's records gets none.
 
@@ -39,9 +40,7 @@ per-tick path, :func:`core.clock.run_lockstep`, unchanged.
 """
 from __future__ import annotations
 
-import os
-import sys
-import zlib
+import time
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
@@ -49,12 +48,10 @@ import numpy as np
 from numba import njit
 
 from core.clock import run_lockstep as run_per_tick
-from core.engine.stretch import _SOURCES as _QUIET_SOURCES, BREAK_HEALTH, K_T, quiet_tick_nb
+from core.engine.stretch import BREAK_HEALTH, K_T, quiet_tick_nb, stretch_enabled
 from core.link import make_safe
 from sim.simulator import SK_BUF, kit_time_nb, send_tau_nb, sim_tick_nb
 
-#: the environment variable that turns stretches off ("0") for every run of the process
-STRETCH_ENV = "SONARSERVO_STRETCH"
 #: the longest stretch, ticks (its records' block; the run's block flush bounds it too)
 STRETCH_MAX = 500
 #: a stretch tick's record: the floats the run's ``on_tick`` puts a tick (sim.experiments.run:
@@ -72,14 +69,6 @@ ROWS_PER_TICK = 64
 ROW_WIDTH = 8
 
 
-def stretch_enabled(stretch: bool | None = None) -> bool:
-    """Whether a run uses stretches: ``stretch`` if given, else not when the environment's
-    :data:`STRETCH_ENV` is "0"."""
-    if stretch is not None:
-        return bool(stretch)
-    return os.environ.get(STRETCH_ENV, "1").strip() != "0"
-
-
 @dataclass
 class StretchStats:
     """What a run's ticks did: how many ran in stretches, and why the others did not.
@@ -90,8 +79,8 @@ class StretchStats:
     delivery; "sim kit": the simulator gave none; "run": the run's schedule item, block flush
     or first tick is this tick; "fault": a fault is on or its re-arm window open; "break": a
     stretch's tick a kit gave back, finished in Python). ``breaks`` counts those by the kit's
-    code ("engine 3": core.engine.stretch.BREAK_CALM, the health check or a watch; "engine 5":
-    BREAK_LAW, a saturated axis; "sim -1": sim.simulator.SIM_SONAR ...; "send": the command
+    code ("engine 3": core.engine.stretch.BREAK_CALM, the calm's end or a watch failing;
+    "engine 6": BREAK_HEALTH, the 4 Hz health check; "engine 5": BREAK_LAW, a saturated axis; "sim -1": sim.simulator.SIM_SONAR ...; "send": the command
     the simulator's send_tau_nb refused)."""
 
     ticks: int = 0
@@ -99,6 +88,11 @@ class StretchStats:
     stretches: int = 0
     python: dict = field(default_factory=dict)
     breaks: dict = field(default_factory=dict)
+    #: the wall and CPU seconds the process's first stretch spent loading the compiled loop
+    #: (numba's cache: start-up, not the run's; a run's timing leaves them out, as the
+    #: replay leaves out its warm_s); 0 once loaded
+    warm_s: float = 0.0
+    warm_cpu_s: float = 0.0
 
     def as_json(self) -> dict:
         """The run's JSON ``stretch`` field (timing-like: not compared between the paths)."""
@@ -123,28 +117,10 @@ class _Kits:
 
 #: the outcome of a stretch's loop (``out``, int64): the ticks done, the code that broke it (0:
 #: none, the bound reached; < 0 the simulator's; > 0 the engine's; :data:`SEND_BROKE`: the
-#: command's), the broken tick's rows, the loop's :data:`LOOP_STAMP` as compiled
-OUT_TICKS, OUT_CODE, OUT_ROWS, OUT_STAMP = range(4)
+#: command's), the broken tick's rows (a stale numba cache of this loop, one of its callees'
+#: files changed since, is cleared once a process at import: core.jitcache)
+OUT_TICKS, OUT_CODE, OUT_ROWS = range(3)
 
-#: the sources :func:`stretch_loop_nb` is compiled from (its own file and its callees': the
-#: engine's quiet tick's, core.engine.stretch._SOURCES, and the simulator's kit's). numba keys
-#: a cached function on its own file only, so a cached loop made before one of the others
-#: changed would run their old code: the loop writes the stamp it was compiled with
-#: (``out[OUT_STAMP]``, a constant frozen at compilation) and the first stretch of a process
-#: probes it, compiling the loop again when it is another's (:func:`_check_loop`)
-_LOOP_SOURCES = ("sim.stretch", "sim.simulator", "sim.dynamics", "sim.sensors", "sim.waves",
-                 "sim.world") + tuple(_QUIET_SOURCES)
-
-
-def _sources_stamp(names: tuple) -> int:
-    crc = 0
-    for name in names:
-        with open(sys.modules[name].__file__, "rb") as fh:
-            crc = zlib.crc32(fh.read(), crc)
-    return crc
-
-
-LOOP_STAMP = _sources_stamp(_LOOP_SOURCES)
 #: the code of a command the simulator's ``send_tau_nb`` did not take (its tick is done: its
 #: command goes through ``SimLink.send_tau``)
 SEND_BROKE = 1 << 20
@@ -182,7 +158,6 @@ def stretch_loop_nb(sk, ek, rows, bound, tau, rec, sp, recs, out):  # pragma: no
     :data:`OUT_CODE`, :data:`OUT_ROWS`). One call a stretch: numba calls the kits' compiled
     functions directly, their tuples of arrays unboxed once."""
     buf = sk[SK_BUF]
-    out[3] = LOOP_STAMP                 # (OUT_STAMP: the constant as compiled)
     for j in range(bound):
         m = sim_tick_nb(sk, rows)
         if m < 0:
@@ -199,32 +174,6 @@ def stretch_loop_nb(sk, ek, rows, bound, tau, rec, sp, recs, out):  # pragma: no
             out[0], out[1], out[2] = j + 1, SEND_BROKE, 0
             return
     out[0], out[1], out[2] = bound, 0, 0
-
-
-#: whether this process's :func:`stretch_loop_nb` was probed against :data:`LOOP_STAMP`
-_LOOP_CHECKED: list = []
-
-
-def _check_loop(sk: Any, ek: Any, rows: np.ndarray, tau: np.ndarray, rec: np.ndarray,
-                sp: np.ndarray, recs: np.ndarray, out: np.ndarray) -> None:
-    """Probe :func:`stretch_loop_nb` with no tick to run (``bound`` 0: it only writes its
-    outcome and stamp) on the kits' types; compiled again from today's sources when its
-    stamp is another's (a stale numba cache).
-
-    Raises
-    ------
-    RuntimeError
-        If even a fresh compilation does not stamp :data:`LOOP_STAMP`.
-    """
-    for _ in range(2):
-        out[OUT_STAMP] = -1
-        stretch_loop_nb(sk, ek, rows, 0, tau, rec, sp, recs, out)
-        if out[OUT_STAMP] == LOOP_STAMP:
-            _LOOP_CHECKED.append(True)
-            return
-        stretch_loop_nb.recompile()
-    raise RuntimeError("sim.stretch.stretch_loop_nb: its compiled code is not today's sources' "
-                       "(clear the numba cache: the __pycache__ folders)")
 
 
 def _python_loop(kits: _Kits, sk: Any, ek: Any, rows: np.ndarray, bound: int, tau: np.ndarray,
@@ -297,7 +246,10 @@ def run_lockstep(engine: Any, simlink: Any, duration: float,
     :func:`stretch_enabled`'s answer. ``stats``: filled with the ticks' share in stretches
     and the reasons of the others (:class:`StretchStats`).
     """
-    kits = _Kits(engine, simlink) if stretch_enabled(stretch) else None
+    on = stretch_enabled(stretch)
+    if hasattr(engine, "stretch_kit"):
+        engine.stretch_on = on   # (the engine's own switch too: off, it asks for no kit)
+    kits = _Kits(engine, simlink) if on else None
     hooks_ok = on_tick is None or (hasattr(on_tick, "on_stretch") and hasattr(on_tick, "stretch_room"))
     if kits is None or not kits.ok or not hooks_ok:
         n = run_per_tick(engine, simlink, duration, on_tick)
@@ -318,6 +270,10 @@ def run_lockstep(engine: Any, simlink: Any, duration: float,
     return n
 
 
+#: whether this process's compiled loop was loaded (:attr:`StretchStats.warm_s`)
+_LOOP_LOADED: list = []
+
+
 def _run(engine: Any, link: Any, kits: _Kits, n: int, period: float,
          on_tick: Any, st: StretchStats) -> None:
     """The loop: stretches where the kits and the run allow, the per-tick path between."""
@@ -328,7 +284,7 @@ def _run(engine: Any, link: Any, kits: _Kits, n: int, period: float,
     state = link.sim.state_view
     rows = np.empty((ROWS_PER_TICK, ROW_WIDTH))
     recs = np.empty((STRETCH_MAX, RECORD_WIDTH))
-    out = np.zeros(4, dtype=np.int64)
+    out = np.zeros(3, dtype=np.int64)
     tau = np.zeros(4)
     rec = np.zeros(9)
     sp = np.full(4, np.nan)
@@ -381,12 +337,16 @@ def _run(engine: Any, link: Any, kits: _Kits, n: int, period: float,
             k += 1
             continue
         if loop is not None:
-            if not _LOOP_CHECKED:
-                _check_loop(sk, ek, rows, tau, rec, sp, recs, out)
+            if not _LOOP_LOADED:   # (a call with no tick loads the loop and its callees)
+                w0, c0 = time.perf_counter(), time.process_time()
+                loop(sk, ek, rows, 0, tau, rec, sp, recs, out)
+                _LOOP_LOADED.append(True)
+                st.warm_s += time.perf_counter() - w0
+                st.warm_cpu_s += time.process_time() - c0
             loop(sk, ek, rows, bound, tau, rec, sp, recs, out)
         else:
             _python_loop(kits, sk, ek, rows, bound, tau, rec, sp, recs, out, state)
-        j, code, m, _ = out.tolist()
+        j, code, m = out.tolist()
         idle = 0
         link.note_stretch(sk)         # the simulator's Python state and the link's health
         if j:                         # the quiet ticks' objects: the engine's and the run's

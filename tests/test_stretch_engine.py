@@ -228,34 +228,6 @@ def test_a_full_history_ring_breaks_to_python_which_grows_it(codes):
     assert codes[stretch.BREAK_PROPAGATE] >= 1
 
 
-def test_the_compiled_tick_stamps_todays_sources_and_its_probe_changes_nothing():
-    # every call stamps the kit with the CRC of the sources it was compiled from (a stale
-    # numba cache, keyed on its own file only, would stamp another's); the probe that
-    # checks it once a process changes nothing of the engine
-    _, _, n_quiet, eng = fly("paper-calm", 3.0, True)
-    assert n_quiet > 0 and stretch.kernel_current(eng._kit_arrays[0])
-    eng.end_stretch()
-    kit = eng.stretch_kit()
-    assert kit is not None
-    before = {k: _untimed(v) for k, v in snapshot(eng).parts.items()}
-    stretch.check_kernel(kit)
-    assert stretch.kernel_current(kit[8])
-    assert {k: _untimed(v) for k, v in snapshot(eng).parts.items()} == before
-
-
-def test_a_stale_compiled_tick_is_refused_not_made_into_objects():
-    # a driver's cached loop may hold a quiet tick compiled from older sources: it stamps
-    # another CRC (or none), and the engine refuses to make its ticks into objects
-    _, _, _, eng = fly("paper-calm", 3.0, True)
-    kit = eng.stretch_kit()
-    assert kit is not None
-    ke = kit[8]
-    ke[stretch.K_TICKS] += 1.0          # (a tick as an older copy leaves it: no stamp)
-    ke[stretch.K_STAMP] = 0.0
-    with pytest.raises(RuntimeError, match="other sources"):
-        eng.end_stretch()
-
-
 def test_link_disarmed_and_armed_again_between_quiet_ticks_stays_disarmed_with_zero_thrust():
     # the autopilot disarms for four ticks in the waves' current, then reports armed again
     # (no operator arm): the per-tick ladder sees the link's arm change in the calm's key and
@@ -270,3 +242,50 @@ def test_link_disarmed_and_armed_again_between_quiet_ticks_stays_disarmed_with_z
     _, n, eng = assert_same_flight("paper-waves", 12.0, at={400: disarm, 404: arm})
     assert eng.mode == "DISARMED" and not eng.armed
     assert np.all(eng.tau == 0.0)
+
+
+def _fly_reading(quiet: bool, seconds: float, ticks) -> list:
+    """paper-calm flown per tick, or (``quiet``) as a compiled driver flies it: the kit's
+    quiet ticks one after another, no object made between them (a broken tick finished by
+    ``finish_tick``); the telemetry read before each of ``ticks``."""
+    keys = ("t", "mode", "estimate", "errors", "tau", "tau_i", "saturated")
+    _, link, cfg = build(load_scenario("paper-calm"), 3, "fix")
+    polled = Polled(link)
+    eng = Engine(polled, cfg)
+    assert eng.command({"op": "arm"})["ok"]
+    seen, rows, n_quiet = [], np.zeros((16, 8)), 0
+    for k in range(int(round(seconds / cfg.period_s))):
+        if k in ticks:
+            tel = eng.telemetry()
+            seen.append({key: tel[key] for key in keys})
+        link.advance(cfg.period_s)
+        if not quiet:
+            eng.tick()
+            continue
+        samples = link.poll()
+        got = rows_of_samples(samples, rows)
+        kit = eng.stretch_kit() if got is not None else None
+        if kit is None:
+            polled.__dict__["pending"] = samples
+            eng.tick()
+            continue
+        rows, m = got
+        tau = np.empty(4)
+        code = stretch.quiet_tick_nb(kit, rows, m, float(link.now()), tau, np.empty(9))
+        if code:
+            eng.finish_tick(code, rows, m)
+        else:
+            polled.send_tau(tau)
+            n_quiet += 1
+    assert not quiet or n_quiet > 100
+    return seen
+
+
+def test_telemetry_read_mid_stretch_shows_the_stretch_last_tick_not_the_last_python_one():
+    # a console reading the engine's telemetry between two quiet ticks of a compiled driver
+    # sees the clock, estimate, errors and thrust of the per-tick path's engine at that tick
+    # (end_stretch first, as snapshot does); without it the last Python tick's would show
+    ticks = (140, 160, 230)
+    quiet, per_tick = _fly_reading(True, 5.0, ticks), _fly_reading(False, 5.0, ticks)
+    assert repr(quiet) == repr(per_tick)
+    assert all(s["mode"] == "SERVOING" for s in quiet)

@@ -16,9 +16,10 @@ import numpy as np
 import pytest
 
 import sim.stretch as stretch_mod
+from core.engine import Engine
 from sim.experiments import campaign
 from sim.experiments.run import run_scenario
-from sim.scenario import BUILTINS, load_scenario, parse_scenario
+from sim.scenario import BUILTINS, build, load_scenario, parse_scenario
 
 #: the summary's fields that differ between the two paths: the timing ones and ``stretch``
 TIMING = {"wall_time_s", "realtime_factor", "cpu_time_s", "realtime_factor_cpu", "stretch"}
@@ -143,13 +144,28 @@ def test_kits_that_always_break_give_todays_run(monkeypatch):
     assert st["python_ticks"]["break"] + st["python_ticks"].get("run", 0) == 500
 
 
-def test_switch_off_by_environment(monkeypatch):
-    monkeypatch.setenv(stretch_mod.STRETCH_ENV, "0")
-    assert not stretch_mod.stretch_enabled()
-    assert stretch_mod.stretch_enabled(True)
-    monkeypatch.setenv(stretch_mod.STRETCH_ENV, "1")
-    assert stretch_mod.stretch_enabled()
-    assert not stretch_mod.stretch_enabled(False)
+def test_switch_off_by_environment_one_rule_for_every_driver(monkeypatch):
+    """One switch (core.engine.stretch.stretch_enabled) for the run's driver, the replay and
+    the engine: "0" (blanks around it too) turns it off, a keyword overrides it."""
+    import tools.replay as tr
+    from core.engine import stretch as es
+    assert stretch_mod.stretch_enabled is es.stretch_enabled is tr.quiet_enabled
+    for value, on in (("0", False), (" 0\n", False), ("1", True), ("", True)):
+        monkeypatch.setenv(es.STRETCH_ENV, value)
+        assert es.stretch_enabled() is on
+        assert es.stretch_enabled(True) and not es.stretch_enabled(False)
+
+
+def test_run_lockstep_hands_its_switch_to_the_engine(monkeypatch):
+    """stretch=False: the engine's own switch is off too (it asks for no kit a tick)."""
+    monkeypatch.delenv("SONARSERVO_STRETCH", raising=False)
+    sim, link, cfg = build(load_scenario("paper-calm"), 3, fidelity="fix")
+    eng = Engine(link, cfg)
+    eng.command({"op": "arm"})
+    stretch_mod.run_lockstep(eng, link, 0.2, stretch=False)
+    assert eng.stretch_on is False and eng.stretch_kit() is None
+    stretch_mod.run_lockstep(eng, link, 0.2, stretch=True)
+    assert eng.stretch_on is True
 
 
 class _PythonKits:
@@ -209,17 +225,6 @@ def test_stretch_record_is_the_runs_tick_record():
     engine = [series[i].replace("psi_est_deg", "psi_est") for i in ENGINE_COLUMNS]
     assert list(stretch_mod.RECORD_COLUMNS[:14]) == engine
     assert stretch_mod.RECORD_WIDTH == len(ENGINE_COLUMNS) + 12
-
-
-def test_compiled_loop_is_todays_sources():
-    """The driver's compiled loop stamps the sources it was compiled from (its callees' files
-    too, which numba's cache does not key on); a run's first stretch probes it."""
-    run_scenario(load_scenario("paper-calm"), 3, 5.0, keep_series=False, fidelity="fix",
-                 stretch=True)
-    assert stretch_mod._LOOP_CHECKED
-    assert stretch_mod.LOOP_STAMP == stretch_mod._sources_stamp(stretch_mod._LOOP_SOURCES)
-    assert {"core.engine.stretch", "core.fusion", "sim.simulator", "sim.sensors",
-            "sim.dynamics"} <= set(stretch_mod._LOOP_SOURCES)
 
 
 def test_recorded_run_ticks_one_by_one(tmp_path):
@@ -289,3 +294,17 @@ def test_health_checks_inside_stretches_alert_a_stale_sonar_as_the_per_tick_path
     st = got[4]
     assert st.breaks.get("engine 6", 0) > 20          # the health checks inside stretches ...
     assert st.python.get("break", 0) < 5              # ... gone on compiled, not per tick
+
+
+def test_the_compiled_loop_is_loaded_once_a_process_outside_the_runs_timing():
+    """The process's first stretch loads the compiled loop by a call with no tick, its time
+    kept apart (StretchStats.warm_s, left out of the run's timing); later runs load nothing."""
+    first, again = stretch_mod.StretchStats(), stretch_mod.StretchStats()
+    for st in (first, again):
+        sim, link, cfg = build(load_scenario("paper-calm"), 3, fidelity="fix")
+        eng = Engine(link, cfg)
+        eng.command({"op": "arm"})
+        stretch_mod.run_lockstep(eng, link, 4.0, stretch=True, stats=st)
+        assert st.stretched > 0
+    assert stretch_mod._LOOP_LOADED and again.warm_s == again.warm_cpu_s == 0.0
+    assert first.warm_s >= 0.0

@@ -74,9 +74,7 @@ from __future__ import annotations
 
 import math
 import os
-import sys
 import time
-import zlib
 
 import numpy as np
 from numba import njit
@@ -121,39 +119,18 @@ KIND_DVL, KIND_GYRO, KIND_ATT, KIND_DEPTH = 0.0, 1.0, 2.0, 3.0
 #: (K_RESUME: 1.0, the next call goes on with its tick from the ladder's calm, its intake and
 #: estimate done, its health check run in Python; K_LAW_TAU: 4 floats, a broken tick's law's
 #: thrust)
-#: K_STAMP: every call writes :data:`STAMP` there (a compiled copy made from other sources
-#: writes another, or nothing: :func:`kernel_current`); K_PROBE: 1.0, a call only stamps
-K_STAMP, K_PROBE = K_LAW_TAU + 4, K_LAW_TAU + 5
 #: K_HOLD: 1.0, the law holds off the last known wall on dead reckoning (LostWall's
 #: ``_hold_off``: x_d the hold-off distance, the journal's tick taken after the law);
 #: K_STANDOFF its standoff, m; K_HOLD_XD the tick's hold-off distance, m
-K_HOLD, K_STANDOFF, K_HOLD_XD = K_PROBE + 1, K_PROBE + 2, K_PROBE + 3
+K_HOLD, K_STANDOFF, K_HOLD_XD = K_LAW_TAU + 4, K_LAW_TAU + 5, K_LAW_TAU + 6
 #: K_NO_LOOK: 1.0, the calm has no tick look (the lost-wall FAILSAFE's hold: the law alone)
 K_NO_LOOK = K_HOLD_XD + 1
 K_SIZE = K_NO_LOOK + 1
 #: the loop-period ring's length (``_Stats.period``'s: its last ``n`` ticks)
 PERIOD_RING = 500
 
-#: the sources the compiled quiet tick is made of (its own and its callees' files), their
-#: CRC-32 as a float: written by every call into the kit (``K_STAMP``). numba keys a cached
-#: function on its own file only, so a cache of :func:`quiet_tick_nb` (or of a driver's loop
-#: calling it) made before one of these files changed runs the old code: the stamp it writes
-#: is then another (:func:`kernel_current`; ``Engine.stretch_kit`` checks once a process and
-#: compiles it again)
-_SOURCES = ("core.engine.stretch", "core.fusion", "core.fossen", "core.control", "core.blas",
-            "core.actuator_monitor", "core.tuning", "core.engine.machine")
-
-
-def _sources_stamp() -> float:
-    crc = 0
-    for name in _SOURCES:
-        path = sys.modules[name].__file__   # (each imported by now: this module's imports)
-        with open(path, "rb") as fh:
-            crc = zlib.crc32(fh.read(), crc)
-    return float(crc)
-
-
-STAMP = _sources_stamp()
+#: (a stale numba cache of this module's kernels or of a driver's loop calling them, one of
+#: their callees' files changed since: cleared once a process at import, core.jitcache)
 
 
 @njit(cache=True)
@@ -207,10 +184,6 @@ def quiet_tick_nb(ek, rows: np.ndarray, m: int, t: float, tau_out: np.ndarray,
         :data:`QUIET`, or the stage code the Python continues from (``Engine.finish_tick``).
     """
     st, ring, mbuf, mst, mk, work, law, seg, ke, last, per = ek
-    ke[K_STAMP] = STAMP
-    if ke[K_PROBE] != 0.0:   # (kernel_current's probe: nothing else)
-        ke[K_PROBE] = 0.0
-        return QUIET
     if ke[K_RESUME] != 0.0:   # (the tick goes on after its health check: Engine.finish_tick)
         ke[K_RESUME] = 0.0
         return _quiet_after_health(st, mbuf, mst, mk, work, law, seg, ke, per, t, tau_out,
@@ -332,10 +305,6 @@ def _quiet_after_health(st, mbuf, mst, mk, work, law, seg, ke, per, t, tau_out, 
     return QUIET
 
 
-#: the compiled quiet tick itself (check_kernel probes and compiles this one, whatever the
-#: module's name is bound to)
-_QUIET_TICK_NB = quiet_tick_nb
-
 _dvl_sample = slot_maker(DvlSample)
 _gyro_sample = slot_maker(GyroSample)
 _attitude_sample = slot_maker(AttitudeSample)
@@ -390,56 +359,33 @@ def rows_of_samples(samples, rows: np.ndarray | None = None) -> tuple[np.ndarray
     return rows, m
 
 
-def stretch_enabled() -> bool:
-    """The stretch's one switch: off when the environment's ``SONARSERVO_STRETCH`` is ``0``
-    (every driver then ticks the Python way: the equivalence tests run both)."""
-    return os.environ.get("SONARSERVO_STRETCH", "1") != "0"
+#: the environment variable that turns stretches off ("0") for every driver of the process
+STRETCH_ENV = "SONARSERVO_STRETCH"
 
 
-def kernel_current(ke: np.ndarray) -> bool:
-    """Whether the compiled quiet tick that last ran on the kit figures ``ke`` was made from
-    today's sources (:data:`STAMP`): a driver's compiled loop checks it after a stretch (its
-    own cached copy of :func:`quiet_tick_nb` may be older than this module)."""
-    return ke[K_STAMP] == STAMP
+def stretch_enabled(stretch: bool | None = None) -> bool:
+    """The stretch's one switch, for every driver (the lockstep run's, the replay's, the
+    engine's own): ``stretch`` if given, else off when the environment's :data:`STRETCH_ENV`
+    is ``0`` (blanks around it ignored; every driver then ticks the Python way: the
+    equivalence tests run both).
+
+    Parameters
+    ----------
+    stretch : bool or None
+        The caller's keyword; None for the environment's answer.
+
+    Returns
+    -------
+    bool
+    """
+    if stretch is not None:
+        return bool(stretch)
+    return os.environ.get(STRETCH_ENV, "1").strip() != "0"
 
 
 #: the resumed quiet tick's thrust and record in :meth:`Stretch.finish_tick` (read from the
 #: kit by end_stretch, not from these)
 _TAU_SCRATCH, _REC_SCRATCH = np.empty(4), np.empty(9)
-
-
-def _stale() -> None:
-    raise RuntimeError("a compiled quiet tick made from other sources ran on the engine's kit "
-                       "(a numba cache older than core/engine/stretch.py or its callees: a "
-                       "driver's cached loop; clear the __pycache__ folders)")
-
-
-#: whether this process's :func:`quiet_tick_nb` was checked against :data:`STAMP`
-_KERNEL_CHECKED: list = []
-
-
-def check_kernel(kit: tuple) -> None:
-    """Probe :func:`quiet_tick_nb` on ``kit`` (a call that only stamps: harmless for an older
-    compiled copy too, which finds a time before the estimator's history and stops there);
-    compiled again from today's sources when its stamp is another's (a stale numba cache).
-
-    Raises
-    ------
-    RuntimeError
-        If even a fresh compilation does not stamp :data:`STAMP`.
-    """
-    ke = kit[8]
-    for attempt in range(2):
-        ke[K_STAMP], ke[K_PROBE] = 0.0, 1.0
-        _QUIET_TICK_NB(kit, np.zeros((1, ROW_COLUMNS)), 0, -math.inf, np.zeros(4), np.zeros(9))
-        ke[K_PROBE] = 0.0
-        if ke[K_STAMP] == STAMP:
-            _KERNEL_CHECKED.append(True)
-            return
-        _QUIET_TICK_NB.recompile()
-    raise RuntimeError("core.engine.stretch.quiet_tick_nb: its compiled code is not today's "
-                       "sources' (clear the numba cache: the __pycache__ folders)")
-
 
 _perf_counter = time.perf_counter
 #: the saturation flags of a tick that clipped no axis (core.control.SATURATION_FLAGS[0])
@@ -542,9 +488,6 @@ class Stretch:
         ke[:] = 0.0
         kit = (fu._st, fu._ring, mon._buf, mon._st, mon._k, f._work, f._law_k()[4], ls[2], ke,
                arrays[1], arrays[2])
-        if not _KERNEL_CHECKED:
-            check_kernel(kit)
-            ke[:] = 0.0
         ke[K_UNTIL], ke[K_NEAR_MIN], ke[K_NEAR_MAX] = calm.until, calm.near_min, calm.near_max
         ke[K_CREDIBLE] = -1.0 if calm.credible is None else (1.0 if calm.credible else 0.0)
         ke[K_LOST_TIMEOUT] = self.config.lost_wall_timeout_s
@@ -601,21 +544,6 @@ class Stretch:
             return 0.0, 0.0, 0.0, True, (0.0 if fs.action == "surface" else None)
         return None
 
-    def stretch_bound(self, t: float) -> int:
-        """How many ticks from ``t`` (s, the next tick's time) on the stretch may run before
-        an engine event known now: the calm's deadline (0: no calm). A data event, a watch
-        failing, breaks a tick instead, and so does the 4 Hz health check
-        (:data:`BREAK_HEALTH`: :meth:`finish_tick` runs it and goes on compiled; the link's
-        health must then be up to date with the stretch's rows). The compiled tick checks the
-        deadline itself too: the bound is where a driver may stop, not a guard."""
-        calm = self._calm
-        if calm is None:
-            return 0
-        end = calm.until
-        dt = self.config.period_s
-        n = (end - t) / dt
-        return max(0, int(math.ceil(n)) - 1) if math.isfinite(n) else 1 << 30
-
     def end_stretch(self) -> None:
         """The Python objects of the stretch's ticks so far made from its kit, as the
         per-tick path leaves them after its last completed tick: the engine's clock, the
@@ -630,8 +558,6 @@ class Stretch:
         ke = kit[8].tolist()
         fu = self.fusion
         seen = self._kit_seen
-        if (ke[K_CALLS] > seen or ke[K_TICKS] > self._kit_synced) and ke[K_STAMP] != STAMP:
-            _stale()
         # the intake's objects (also of a broken tick's intake: its stage goes on from them)
         if ke[K_CALLS] > seen:
             self._kit_seen = ke[K_CALLS]
@@ -691,13 +617,17 @@ class Stretch:
         """The tick :func:`quiet_tick_nb` broke with ``code`` (its stage, :data:`STAGES`)
         finished in Python from that stage, as ``Engine.tick`` does it (its samples made
         from ``rows[:m]`` where the intake is still to do), its thrust sent through the link;
-        the stretch ended first (:meth:`end_stretch`) and the kit dropped. Returns tau (4,)."""
+        the stretch ended first (:meth:`end_stretch`) and the kit dropped. Returns tau (4,).
+
+        The samples are made from the rows as they are, without the link's fault filter
+        (``SimLink.advance`` passes its samples through ``faults.filter``): exact only because
+        a stretch runs only while the faults are quiet (``SimLink.stretch_kit`` gives no kit
+        otherwise: ``sim.faults.FaultInjector.quiet_until``), when the filter passes them
+        unchanged."""
         kit = self._kit
         if kit is None:
             raise RuntimeError("finish_tick: no stretch under way (stretch_kit made none)")
         ke = kit[8]
-        if ke[K_STAMP] != STAMP:
-            _stale()
         t = float(ke[K_T])
         c0 = _perf_counter()
         link_problem = None
@@ -746,8 +676,6 @@ class Stretch:
         if kit is None:
             raise RuntimeError("stretch_health: no stretch under way (stretch_kit made none)")
         ke = kit[8]
-        if ke[K_STAMP] != STAMP:
-            _stale()
         t = float(ke[K_T])
         c0 = _perf_counter()
         link_problem = self._health_break(t, ke)
