@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import errno
 import os
+import time
 from pathlib import Path
 
 from core.recording import process as P
@@ -12,8 +13,9 @@ from core.recording.reader import read_recording
 from test_recording_child_batch import _items
 
 
-def _write_batches(rec, items: list) -> int:
-    """``items`` written 20 at a time, each batch ended as the child ends one; messages count."""
+def _write_batches(rec, items: list, after=None) -> int:
+    """``items`` written 20 at a time, each batch ended as the child ends one (``after(rec)``
+    called after each); messages count."""
     rec._anchor = (1_800_000_000_000_000_000, 0.0)
     rec.feed(None, ("encoded", items[0][0][2], [(*m, None) for m in items[0]]))
     n = len(items[0])
@@ -24,8 +26,19 @@ def _write_batches(rec, items: list) -> int:
             ends.append(len(msgs))
         rec.write_encoded(msgs, ends)
         rec._after_batch()
+        if after is not None:
+            after(rec)
         n += len(msgs)
     return n
+
+
+def _sync_taken(rec) -> None:
+    """Wait until the child's sync thread has taken the sync the batch asked for (its event
+    cleared; one sync at a time, so a loaded machine would otherwise merge several into one)."""
+    deadline = time.monotonic() + 30.0
+    while rec._sync_due.is_set():
+        assert time.monotonic() < deadline, "the sync thread never took its sync"
+        time.sleep(0.001)
 
 
 def test_the_childs_file_sent_to_the_disk_as_it_goes_is_finished_with_every_message(tmp_path, monkeypatch):
@@ -34,10 +47,10 @@ def test_the_childs_file_sent_to_the_disk_as_it_goes_is_finished_with_every_mess
     monkeypatch.setattr(P, "SYNC_BYTES", 64 << 10)
     monkeypatch.setattr(P.os, "fdatasync", lambda fd: (synced.append(fd), real(fd))[1])
     rec = P._ChildRecorder(tmp_path / "synced.mcap", lossless=True, flush_s=0.0)
-    n = _write_batches(rec, _items(3, n=600))
+    n = _write_batches(rec, _items(3, n=600), after=_sync_taken)
     rec.close()
     assert rec.failure is None
-    assert len(synced) >= 3   # ~700 kB written: several 64 kB steps (one sync at a time)
+    assert len(synced) >= 3   # ~700 kB written: several 64 kB steps, each its own sync
     got = read_recording(tmp_path / "synced.mcap")
     assert got.finished
     ours = {m[0] for item in _items(3, n=600) for m in item}

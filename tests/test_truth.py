@@ -124,7 +124,9 @@ def test_a_runs_truth_closest_approach_and_fix_errors_are_each_ticks_own(monkeyp
         built.append(build(*a, **k))
         return built[-1]
 
-    def recording_lockstep(engine, link, dur, on_tick):
+    def recording_lockstep(engine, link, dur, on_tick, *_):
+        # (every tick per tick: the ticks' poses taken after each; the stretch's switch and
+        # figures, the run's further arguments, are not this per-tick lockstep's)
         seen = [engine.fixes_accepted]
 
         def tick(eng):
