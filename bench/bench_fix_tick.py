@@ -24,7 +24,6 @@ import argparse
 import json
 import os
 import statistics
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -119,16 +118,11 @@ def main(argv: list[str] | None = None) -> int:
     other, name = Path(args.compare_tree).resolve(), args.compare_tree
     me = [sys.executable, str(Path(__file__).resolve()), "--json", "--duration",
           str(args.duration), "--repeats", str(args.repeats)]
-    mine, theirs = [], []
-    for _ in range(args.rounds):   # alternate, so that the load hits both alike
-        for tree, acc in ((other, theirs), (ROOT, mine)):
-            env = {**os.environ, "PYTHONPATH": str(tree)}
-            p = subprocess.run(me + ["--root", str(tree)], capture_output=True, text=True,
-                               env=env, cwd=str(tree))
-            if p.returncode != 0:
-                print(p.stderr[-3000:])
-                return 1
-            acc.append(json.loads(p.stdout.strip().splitlines()[-1]))
+    from bench_tick import alternate_trees   # (bench/ is the script's own folder)
+    got = alternate_trees(me, other, args.rounds)
+    if got is None:
+        return 1
+    mine, theirs = got
     for runs, label in ((theirs, name), (mine, "this tree")):
         show({k: statistics.median(r[k] for r in runs) for k in runs[0]},
              f"{label} (median of {args.rounds} processes)")

@@ -302,6 +302,24 @@ def show(r: dict, label: str) -> None:
             print(f"    {v:7.1f} us/tick  {k}")
 
 
+def alternate_trees(me: list, other: Path, rounds: int) -> tuple[list, list] | None:
+    """The bench's own command ``me`` (ending in ``--json``'s options) run in ``other`` and in
+    this tree alternately, ``rounds`` times each (so that the load hits both alike), each with
+    its tree first on the path and ``--root``; returns (this tree's, the other's) JSON results,
+    or None (the failing process's stderr printed)."""
+    mine, theirs = [], []
+    for _ in range(rounds):
+        for tree, acc in ((other, theirs), (ROOT, mine)):
+            env = {**os.environ, "PYTHONPATH": str(tree)}
+            p = subprocess.run(me + ["--root", str(tree)], capture_output=True, text=True,
+                               env=env, cwd=str(tree))
+            if p.returncode != 0:
+                print(p.stderr[-3000:])
+                return None
+            acc.append(json.loads(p.stdout.strip().splitlines()[-1]))
+    return mine, theirs
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--duration", type=float, default=60.0, help="simulated s a run (default 60)")
@@ -342,16 +360,10 @@ def main(argv: list[str] | None = None) -> int:
     me = [sys.executable, str(Path(__file__).resolve()), "--json", "--duration",
           str(args.duration), "--repeats", str(args.repeats)] + (["--stages"] * args.stages) \
         + (["--alone"] * args.alone)
-    mine, theirs = [], []
-    for _ in range(args.rounds):   # alternate, so that the load hits both alike
-        for tree, acc in ((other, theirs), (ROOT, mine)):
-            env = {**os.environ, "PYTHONPATH": str(tree)}
-            p = subprocess.run(me + ["--root", str(tree)], capture_output=True, text=True,
-                               env=env, cwd=str(tree))
-            if p.returncode != 0:
-                print(p.stderr[-3000:])
-                return 1
-            acc.append(json.loads(p.stdout.strip().splitlines()[-1]))
+    got = alternate_trees(me, other, args.rounds)
+    if got is None:
+        return 1
+    mine, theirs = got
     for runs, label in ((theirs, name), (mine, "this tree")):
         show(runs[-1], f"{label} (last process)")
     ref = args.reference
