@@ -2,7 +2,7 @@
 compiled calls against ``SimLink.advance`` + ``poll`` + ``send_tau``, paired in one process.
 
 Run: ``PYTHONPATH=$PWD .venv/bin/python bench/bench_sim_tick.py [--scenario paper-calm]
-[--fidelity fix] [--periods 2000] [--repeats 5] [--no-sonar]``.
+[--fidelity fix] [--periods 2000] [--repeats 5] [--no-sonar] [--deliver] [--stretch 12]``.
 
 Two simulators of the same run (``sim.scenario.build``, seed 3, armed) are stepped with the
 same command (backing off the wall and swaying along it, a few newtons: no contact), in alternating blocks of
@@ -18,7 +18,13 @@ same command (backing off the wall and swaying along it, a few newtons: no conta
   pays), the rest as ``kit``.
 
 ``--no-sonar`` takes the sonar's captures out (every period then a quiet one: the kit's own
-cost against the per-period path's). The medians (and spread) of the blocks are printed; the machine is shared, so the figures are
+cost against the per-period path's). ``--deliver`` (fix fidelity, session 14): the kit
+delivers the pings it captured (compiled) itself, the driver making each delivered one's
+SonarDetection (``Simulator.stretch_detection``, in the kit's figure) as it hands it to the
+engine; without it a delivery's period is the Python way (session 13's kit: its captures
+are then compiled too, no longer rendered at the stretch's end). ``--stretch``: the longest
+stretch, periods (12: the engine's health check at 4 Hz ends one; with the link counted
+from the kit at the check, ``SimLink.count_now``, a stretch runs on). The medians (and spread) of the blocks are printed; the machine is shared, so the figures are
 the pairs' ratios more than their values.
 """
 from __future__ import annotations
@@ -36,6 +42,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from sim.scenario import build, load_scenario  # noqa: E402
 from sim.simulator import send_tau_nb, sim_tick_nb  # noqa: E402
+try:                                 # (session 14's kit: its delivered detection)
+    from sim.simulator import kit_detection_nb  # noqa: E402
+except ImportError:                  # (a tree before it: --deliver not there)
+    kit_detection_nb = None
 
 PERIOD = 0.02
 #: the longest stretch: the engine's health check every 0.25 s (12.5 periods)
@@ -54,6 +64,20 @@ def _stretch_nb(kit, rows, tau, n):  # pragma: no cover - compiled
     return n
 
 
+@njit(cache=False)
+def _stretch_deliver_nb(kit, rows, tau, n):  # pragma: no cover - compiled
+    """As :func:`_stretch_nb`, returning after a period that delivered a ping (its command
+    sent: the driver makes its detection): the periods done and whether the last delivered."""
+    for j in range(n):
+        m = sim_tick_nb(kit, rows)
+        if m < 0:
+            return j, False
+        send_tau_nb(kit, tau)
+        if kit_detection_nb(kit).shape[0]:
+            return j + 1, True
+    return n, False
+
+
 def _python(link, periods: int) -> None:
     advance, poll, send = link.advance, link.poll, link.send_tau
     for _ in range(periods):
@@ -62,23 +86,37 @@ def _python(link, periods: int) -> None:
         send(TAU)
 
 
-def _kit(link, periods: int, rows: np.ndarray, compiled: bool) -> int:
+def _kit(link, periods: int, rows: np.ndarray, compiled: bool, deliver: bool = False,
+         stretch: int = STRETCH) -> int:
     """``periods`` periods in stretches; returns those the kit ran."""
     done = ran = 0
+    stretch_detection = link.sim.stretch_detection
     while done < periods:
-        bound = min(STRETCH, periods - done, link.stretch_bound(PERIOD))
-        kit = link.stretch_kit(PERIOD) if bound else None
+        bound = min(stretch, periods - done, link.stretch_bound(PERIOD, deliver) if deliver
+                    else link.stretch_bound(PERIOD))
+        kit = (link.stretch_kit(PERIOD, bound, deliver=True) if deliver
+               else link.stretch_kit(PERIOD)) if bound else None
         if kit is None:
             _python(link, 1)
             done += 1
             continue
-        if compiled:
+        if compiled and not deliver:
             j = _stretch_nb(kit, rows, TAU, bound)
+        elif compiled:                       # (the loop breaks at a delivery, as a driver's)
+            j = 0
+            while j < bound:
+                i, delivered = _stretch_deliver_nb(kit, rows, TAU, bound - j)
+                j += i
+                if not delivered:
+                    break
+                stretch_detection(kit)
         else:
             j = 0
             while j < bound:
                 if sim_tick_nb(kit, rows) < 0:
                     break
+                if deliver:
+                    stretch_detection(kit)
                 send_tau_nb(kit, TAU)
                 j += 1
         link.note_stretch(kit)
@@ -98,7 +136,12 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--no-sonar", action="store_true",
                     help="no sonar capture or delivery (the quiet periods alone: every period a kit's)")
+    ap.add_argument("--deliver", action="store_true",
+                    help="the kit delivers the fix-level pings (session 14)")
+    ap.add_argument("--stretch", type=int, default=STRETCH, help="the longest stretch, periods")
     a = ap.parse_args()
+    if a.deliver and kit_detection_nb is None:
+        ap.error("--deliver: this tree's kit delivers no ping (before session 14)")
     links = {}
     for name in ("python", "kit", "compiled"):
         sim, link, _ = build(load_scenario(a.scenario), 3, fidelity=a.fidelity)
@@ -109,7 +152,8 @@ def main() -> None:
         links[name] = link
     rows = np.empty((64, 8))
     for name, link in links.items():          # warm: the kernels loaded, the first frames
-        _python(link, 50) if name == "python" else _kit(link, 50, rows, name == "compiled")
+        _python(link, 50) if name == "python" else _kit(link, 50, rows, name == "compiled",
+                                                         a.deliver, a.stretch)
     us: dict[str, list[float]] = {k: [] for k in links}
     share = []
     for _ in range(a.repeats):
@@ -118,13 +162,15 @@ def main() -> None:
             if name == "python":
                 _python(link, a.periods)
             else:
-                ran = _kit(link, a.periods, rows, name == "compiled")
+                ran = _kit(link, a.periods, rows, name == "compiled", a.deliver, a.stretch)
                 if name == "kit":
                     share.append(ran / a.periods)
             us[name].append((time.process_time() - c0) / a.periods * 1e6)
     sims = [link.sim for link in links.values()]
     same = all(s.state.tolist() == sims[0].state.tolist() for s in sims)
-    print(f"{a.scenario} at {a.fidelity} fidelity{' without sonar' if a.no_sonar else ''}, {a.repeats} x {a.periods} periods each way, "
+    print(f"{a.scenario} at {a.fidelity} fidelity{' without sonar' if a.no_sonar else ''}"
+          f"{', the kit delivering' if a.deliver else ''}, stretches <= {a.stretch}, "
+          f"{a.repeats} x {a.periods} periods each way, "
           f"the kit's share of periods {statistics.median(share):.3f}; the three runs' states "
           f"{'equal' if same else 'DIFFER'} at the end")
     base = statistics.median(us["python"])

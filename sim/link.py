@@ -21,7 +21,8 @@ from numba import njit
 
 from core.messages import (AttitudeSample, DepthSample, DvlSample, GyroSample, LinkHealth,
                            SonarBeam, SonarDetection, SonarFrame, slot_maker)
-from sim.simulator import STRETCH_PERIODS, SimKit, Simulator, _periods_before
+from sim.simulator import (_K_K, _K_LOG, _K_LOGAT, _K_PERIODS, _LOG_SONAR, SK_CTL,
+                           STRETCH_PERIODS, SimKit, Simulator, _periods_before)
 
 #: device name of each sample type
 DEVICE_OF = {DvlSample: "dvl", GyroSample: "gyro", AttitudeSample: "attitude",
@@ -37,6 +38,7 @@ DEVICES = tuple(STALE_S)
 #: the commands' row: the last (count_times_nb judges that row's times as commands)
 _THRUSTERS = len(DEVICES) - 1
 assert DEVICES[_THRUSTERS] == "thrusters"
+assert DEVICES[_LOG_SONAR] == "sonar"       # (a kit's delivered detection's log rows)
 
 
 class _DeviceIndex(dict):
@@ -261,7 +263,8 @@ class SimLink:
         return n
 
     # ---------------------------------------------------------------- the stretch
-    def stretch_kit(self, period: float, periods: int = STRETCH_PERIODS) -> SimKit | None:
+    def stretch_kit(self, period: float, periods: int = STRETCH_PERIODS,
+                    deliver: bool = False) -> SimKit | None:
         """The simulator's kit for a stretch of control periods of ``period`` s
         (:meth:`sim.simulator.Simulator.stretch_kit`: :func:`sim.simulator.sim_tick_nb`,
         :func:`sim.simulator.send_tau_nb`), or None: the link closed, samples waiting to be
@@ -270,7 +273,10 @@ class SimLink:
         quiet now (:meth:`sim.faults.FaultInjector.quiet_until`), or no stretch on the
         simulator. The kit stops before a period that reaches the injector's next change.
         The times not yet counted for health are counted first (the kit's are counted
-        after them, in order: :meth:`note_stretch`).
+        after them, in order: :meth:`note_stretch`). ``deliver``: the driver takes the
+        fix-level sonar's detections the kit delivers (``Simulator.stretch_detection``; the
+        link's sonar counted from the kit's log as its other devices are), else a period
+        delivering one is refused (:meth:`sim.simulator.Simulator.stretch_kit`).
 
         Between this call and :meth:`note_stretch` the driver steps the simulator only
         through the kit; at a period the kit refuses (a code < 0) it calls note_stretch,
@@ -278,26 +284,29 @@ class SimLink:
         if self._closed or self._queue or self.sim._out:   # (samples waiting: polled first)
             return None
         n = self._advance_n[1] if period == self._advance_n[0] else self._ticks_of(period)
-        stop = math.inf
+        stop, windows = math.inf, ()
         if self.faults is not None:
             now = self.sim.t
             stop = self.faults.quiet_until(now)
             if not stop > now:
                 return None
-        kit = self.sim.stretch_kit(n, stop, periods)
+            # (a detection captured in these is the faults' filter's: a Python delivery)
+            windows = self.faults._windows_of.get(SonarDetection, ())
+        kit = self.sim.stretch_kit(n, stop, periods, windows, deliver)
         if kit is not None and (self._uncounted or self._tau_times):
             self._count()
         return kit
 
-    def stretch_bound(self, period: float) -> int:
+    def stretch_bound(self, period: float, deliver: bool = False) -> int:
         """The control periods of ``period`` s a stretch may run from now: before the next
-        sonar capture or delivery (:meth:`sim.simulator.Simulator.stretch_bound`) and before
+        sonar capture or delivery (:meth:`sim.simulator.Simulator.stretch_bound`; ``deliver``
+        as :meth:`stretch_kit`'s) and before
         the fault injector's next change (:meth:`sim.faults.FaultInjector.quiet_until`; 0
         while it is not quiet), 0 on a closed link."""
         if self._closed:
             return 0
         sim = self.sim
-        bound = sim.stretch_bound(period)
+        bound = sim.stretch_bound(period, deliver)
         if self.faults is not None and bound:
             now = sim.t
             stop = self.faults.quiet_until(now)
@@ -329,6 +338,31 @@ class SimLink:
             raise RuntimeError(f"link health: a device's row of times is full "
                                f"({self._times_buf.shape[1]} times; not widened for {m} new)")
         self._held = held
+
+    def count_now(self, kit: SimKit) -> None:
+        """The link's counts brought up to date in a stretch without ending the simulator's
+        kit: the kit's log so far counted (as :meth:`note_stretch` counts it) and emptied,
+        and the simulator's tick counter put at the kit's (what :meth:`health` and
+        :meth:`health_ok` read for now), so that a health check in the stretch
+        (``Engine.stretch_health``) finds the figures the per-tick path would, and the kit
+        goes on (its later periods logged from the front again)."""
+        ctl = kit[SK_CTL]
+        sim = self.sim
+        if ctl[_K_PERIODS]:
+            sim._model.k = int(ctl[_K_K])
+        L = int(ctl[_K_LOG])
+        if not L:
+            return
+        a = int(ctl[_K_LOGAT])
+        log = ctl[a:a + 2 * L].reshape(L, 2)
+        if self._held + L > self._times_buf.shape[1]:
+            self._grow(self._held + L)
+        held = count_log_nb(log, self._times_buf, self._rows, self._newest, self._rate_age)
+        if held < 0:
+            raise RuntimeError(f"link health: a device's row of times is full "
+                               f"({self._times_buf.shape[1]} times; not widened for {L} new)")
+        self._held = held
+        ctl[_K_LOG] = 0.0
 
     def _collect(self) -> None:
         new = self.sim.drain()

@@ -47,6 +47,10 @@ from sim.sensors import _DEPTH_SD, _HEAD, depth_reading_nb, sensor_ticks_nb
 from sim.params import make_params
 from sim.waves import WaveComponents, wave_pressure_head_nb
 from sim.world import HULL_HALF_AXIS_M, HULL_RADIUS_M, World, _face, hull_contact
+from sim.sonar.fixlevel import (D_T, DET_SIZE, DRAW_U, DRAW_WIDTH, FixLevelSonar, capture_nb,
+                                detection_numbers, detection_of)
+from core.blas import gemv
+from core.fossen import J1_nb
 
 RNG_STREAMS = ("waves", "sonar", "navigation", "scatter", "outliers")
 # clip_command_nb writes X, Y, Z, N at these places of tau6, written out (Simulator._settle
@@ -225,7 +229,9 @@ _hold_command = hold_command_nb.py_func
 #: head: ``SensorConfig.depth_wave_pressure``), the sonar's capture period and latency ms
 #: (0: no sonar), a capture owed (1.0/0.0: a
 #: period of the kit's reached a capture, which
-#: :meth:`Simulator.end_stretch` renders), its time ms and its state (12); then the snapshot a period
+#: :meth:`Simulator.end_stretch` renders; image fidelity), its time ms and its state (12);
+#: the fix-level sonar's capture and delivery in the kit (:data:`_K_FIX` ...: below); then
+#: the snapshot a period
 #: restores when it breaks (the state (19), tau6 (6), the command, the sensors' st and
 #: schedule), then those copies, the states and the log: one array, not six (a compiled
 #: call's dispatch types each array it is given, ~0.3 us each)
@@ -233,7 +239,31 @@ _hold_command = hold_command_nb.py_func
  _K_WV, _K_NWV, _K_FACES, _K_NFACES, _K_POSTS, _K_NPOSTS, _K_STATES, _K_LOGAT, _K_LOGCAP,
  _K_HEAD, _K_NHEAD, _K_HEAD_H, _K_SONAR_PER, _K_LAT_MS, _K_OWED, _K_OWE_T,
  _K_OWE_X) = range(26)
-_K_SNAP = _K_OWE_X + 12
+#: the fix-level sonar in the kit (fix fidelity; :func:`sim_tick_nb`): 1.0 when the kit
+#: captures and delivers its pings itself (:data:`_K_FIX`; else a capture is owed and a
+#: delivery refused, as at image fidelity), the sonar's lever arm (3), the pings' draws
+#: drawn ahead (their rows of ``sim.sonar.fixlevel.DRAW_WIDTH``: where, how many, how many
+#: taken), the pings held for their delivery (a ring of rows of ``DET_SIZE`` + 1, the
+#: delivery time ms last: where, its room, its first, how many), the last period's
+#: delivered detection (its numbers, ``DET_SIZE``: where; delivered 1.0/0.0, the delivery's
+#: time ms and its tick's index in the period) and the windows ((n, 2), s) of the fault
+#: injector's sonar faults: a detection captured in one is delivered by Python (the
+#: faults' filter, :data:`SIM_SONAR`)
+_K_FIX = _K_OWE_X + 12
+_K_LEVER = _K_FIX + 1
+_K_LEVER_END = _K_LEVER + 3
+(_K_DRAWS, _K_NDRAWS_CAP, _K_NDRAWS, _K_DRAWN, _K_RING, _K_RINGCAP, _K_RING0, _K_NRING,
+ _K_DET, _K_NDET, _K_DET_MS, _K_DET_I, _K_WIN, _K_NWIN, _K_WINCAP) = range(_K_LEVER_END,
+                                                                          _K_LEVER_END + 15)
+#: 1.0 when the kit delivers a ping itself (the driver hands the detection on: ``deliver``
+#: of :meth:`Simulator.stretch_kit`), else a period that delivers one is refused
+#: (:data:`SIM_SONAR`: Python's, the ping a sample of the poll)
+_K_DELIVER = _K_WINCAP + 1
+_K_SNAP = _K_DELIVER + 1
+#: the fault windows a kit holds at most (more: the kit owes its captures, as at image fidelity)
+_WIN_MAX = 16
+#: the ring's row: a detection's numbers and its delivery time ms
+_RING_W = DET_SIZE + 1
 
 
 #: the codes of :func:`sim_tick_nb` and :func:`send_tau_nb` (< 0: nothing changed, the
@@ -250,15 +280,20 @@ STRETCH_PERIODS = 64
 #: the link's device index of the commands' times in the kit's log (sim.link.DEVICES'
 #: "thrusters"; the sensors' rows carry their own, sim.sensors.SENSORS' order)
 _LOG_THRUSTERS = 5
+#: the link's device index of a delivered detection's time (sim.link.DEVICES' "sonar")
+_LOG_SONAR = 4
 
 
 #: the stretch's kit (:meth:`Simulator.stretch_kit`): a plain tuple of arrays (numba types
 #: a tuple of arrays from its fingerprint, ~3x faster a call than a NamedTuple's), at these
 #: places: the kit's own array (:data:`_K_K` ...), the simulator's command (:data:`_C_IN`
 #: ...), the vehicle's buffer (:mod:`sim.dynamics`' ``B_X`` ...), the sensors' st, schedule
-#: and noise (:mod:`sim.sensors`)
-SK_CTL, SK_CMD, SK_BUF, SK_ST, SK_SCHED, SK_NOISE = range(6)
+#: and noise (:mod:`sim.sensors`), the fix-level sonar's capture tables
+#: (:func:`sim.sonar.fixlevel.capture_tables`; empty without: image fidelity, no sonar)
+SK_CTL, SK_CMD, SK_BUF, SK_ST, SK_SCHED, SK_NOISE, SK_CAP = range(7)
 SimKit = tuple
+#: the kit's capture tables without the fix-level sonar's compiled capture (none used)
+_NO_TABLES = np.zeros(0)
 
 
 @njit(cache=True)
@@ -375,6 +410,69 @@ def sonar_bound_nb(k, n, dt_ms, cap, due, per, lat, limit):  # pragma: no cover 
 
 
 @njit(cache=True)
+def sonar_pose_nb(eta, lever):  # pragma: no cover - compiled
+    """:meth:`Simulator._sonar_pose_at` compiled: the sonar head's pose (6,) with CO at
+    ``eta`` (6,), ``lever`` (3,) the lever arm (body, m): ``eta[0:3] + J1(eta[3:6]) @ lever``
+    (numpy's own gemv, :func:`core.blas.gemv`), the attitude CO's."""
+    g = gemv(J1_nb(eta[3], eta[4], eta[5]), lever)
+    pose = np.empty(6)
+    for i in range(3):
+        pose[i] = eta[i] + g[i]
+        pose[3 + i] = eta[3 + i]
+    return pose
+
+
+@njit(cache=True)
+def _fix_plan_nb(ctl, k, n, dt_ms, cap_ticks):  # pragma: no cover - compiled
+    """The fix-level sonar's events in the period of ``n`` ticks after tick ``k``, by their
+    times alone (:meth:`Simulator._after_ticks`' rule: after a tick's sensors, a capture
+    where ``t >= next - 1e-9``, the next advanced past ``t``; then the pings whose delivery
+    time has come, oldest first): the captures' ticks into ``cap_ticks``; returns (the
+    captures, the next capture's time ms after them, the delivery's tick (-1: none)), the
+    delivered ping then the first of the ring's and the period's. The captures are
+    ``SIM_SONAR`` where the kit cannot: a second delivery in the period, no draws or ring
+    room left, the delivered ping captured in a fault window (the faults' filter is
+    Python's)."""
+    cap, per, lat = ctl[_K_CAP_MS], ctl[_K_SONAR_PER], ctl[_K_LAT_MS]
+    n_ring = np.int64(ctl[_K_NRING])
+    ring0 = np.int64(ctl[_K_RING0])
+    ring_cap = np.int64(ctl[_K_RINGCAP])
+    at = np.int64(ctl[_K_RING])
+    caps = 0
+    h = 0                                     # the pings delivered (the queue's head)
+    d_tick = -1
+    d_t = 0.0
+    for i in range(n):
+        t = (k + 1 + i) * dt_ms
+        if t >= cap - 1e-9:
+            cap_ticks[caps] = i
+            caps += 1
+            while cap <= t + 1e-9:
+                cap += per
+        while h < n_ring + caps:              # the ring's pings, then the period's
+            if h < n_ring:
+                r = at + ((ring0 + h) % ring_cap) * _RING_W
+                due, t_det = ctl[r + DET_SIZE], ctl[r + D_T]
+            else:
+                tc = (k + 1 + cap_ticks[h - n_ring]) * dt_ms
+                due, t_det = tc + lat, tc / 1000.0
+            if not due <= t:
+                break
+            if h or ctl[_K_DELIVER] == 0.0:   # a second delivery in the period, or one
+                return SIM_SONAR, cap, -1     # the driver does not take from the kit
+            d_tick, d_t = i, t_det
+            h = 1
+    if caps > ctl[_K_NDRAWS] - ctl[_K_DRAWN] or n_ring + caps > ring_cap:
+        return SIM_SONAR, cap, -1
+    if d_tick >= 0:
+        w0 = np.int64(ctl[_K_WIN])
+        for w in range(np.int64(ctl[_K_NWIN])):
+            if ctl[w0 + 2 * w] <= d_t < ctl[w0 + 2 * w + 1]:
+                return SIM_SONAR, cap, -1
+    return caps, cap, d_tick
+
+
+@njit(cache=True)
 def sim_tick_nb(sk, rows):  # pragma: no cover - compiled
     """One control period of the simulator in a stretch, exactly as ``SimLink.advance``
     (:meth:`Simulator.step` of the period's physics ticks) and ``SimLink.poll`` leave it,
@@ -396,10 +494,21 @@ def sim_tick_nb(sk, rows):  # pragma: no cover - compiled
     n = np.int64(ctl[_K_N])
     dt_ms = np.int64(buf[B_DTMS])
     t_last = (k + n) * dt_ms                  # the period's last tick, ms
-    # a capture in the period is owed (rendered at the kit's end: end_stretch) where it can
-    # be; a delivery in it is Python's (Simulator.step's _after_ticks, the frame a sample)
+    # at fix fidelity the period's captures and delivery are the kit's (_fix_plan_nb: the
+    # pings rendered compiled, capture_nb, from their ticks' states; the delivered one in
+    # the kit's detection slot); else a capture in the period is owed (rendered at the
+    # kit's end: end_stretch) where it can be, and a delivery in it is Python's
+    # (Simulator.step's _after_ticks, the frame a sample)
     owe, cap, due = -1, ctl[_K_CAP_MS], ctl[_K_DUE_MS]
-    if not t_last < cap - 1e-9:
+    fix = ctl[_K_FIX] != 0.0
+    caps, d_tick = 0, -1
+    cap_ticks = np.empty(n if fix else 0, np.int64)
+    if fix:
+        caps, cap, d_tick = _fix_plan_nb(ctl, k, n, dt_ms, cap_ticks)
+        if caps < 0:
+            return SIM_SONAR
+        due = np.inf
+    elif not t_last < cap - 1e-9:
         if ctl[_K_OWED] != 0.0:
             return SIM_SONAR
         owe, cap, d = capture_owed_nb(k, n, dt_ms, cap, ctl[_K_SONAR_PER], ctl[_K_LAT_MS])
@@ -426,7 +535,8 @@ def sim_tick_nb(sk, rows):  # pragma: no cover - compiled
         return SIM_FAILED if failed else SIM_NEAR
     i, m, short = sensor_ticks_nb(states, k + 1, dt_ms, sk[SK_ST], sk[SK_SCHED], sk[SK_NOISE], rows, 0, 0)
     L = np.int64(ctl[_K_LOG])
-    if short >= 0 or L + m + 1 > log.shape[0]:   # (room kept for the period's command)
+    # (room kept for the period's command and its delivery)
+    if short >= 0 or L + m + 1 + (1 if d_tick >= 0 else 0) > log.shape[0]:
         _kit_snapshot(sk, False)
         return SIM_SHORT
     st = sk[SK_ST]
@@ -437,6 +547,17 @@ def sim_tick_nb(sk, rows):  # pragma: no cover - compiled
                 z = rows[r, 2] + wave_pressure_head_nb(rows[r, 1], rows[r, 4], rows[r, 5],
                                                        rows[r, 2], W, h)
                 rows[r, 2] = depth_reading_nb(z, sd, rows[r, 3])
+    if fix and (caps or d_tick >= 0):
+        if not _fix_events_nb(sk, k, dt_ms, states, cap_ticks, caps, d_tick):
+            _kit_snapshot(sk, False)          # (a ping the compiled render cannot take)
+            return SIM_SONAR
+        if d_tick >= 0:                       # the delivered ping's time: the link's sonar
+            log[L, 0] = _LOG_SONAR
+            log[L, 1] = ctl[np.int64(ctl[_K_DET]) + D_T]
+            L += 1
+        ctl[_K_CAP_MS] = cap
+    elif fix:
+        ctl[_K_NDET] = 0.0
     for r in range(m):
         log[L + r, 0] = rows[r, 0]
         log[L + r, 1] = rows[r, 1]
@@ -452,6 +573,63 @@ def sim_tick_nb(sk, rows):  # pragma: no cover - compiled
     ctl[_K_PERIODS] += 1.0
     ctl[_K_M] = m
     return m
+
+
+@njit(cache=True)
+def _fix_events_nb(sk, k, dt_ms, states, cap_ticks, caps, d_tick):  # pragma: no cover - compiled
+    """The period's pings (:func:`_fix_plan_nb`'s) in the kit: each capture rendered from
+    its tick's state (:func:`sonar_pose_nb`, :func:`sim.sonar.fixlevel.capture_nb` on the
+    next draws drawn ahead) into the ring's tail with its delivery time, then the delivered
+    ping (at tick ``d_tick``, -1: none) moved from the ring's head into the detection slot.
+    False, having changed nothing the kit counts, where a ping is not the compiled
+    render's (the caller restores the period and refuses it)."""
+    ctl, S = sk[SK_CTL], sk[SK_CAP]
+    n_ring = np.int64(ctl[_K_NRING])
+    ring0 = np.int64(ctl[_K_RING0])
+    ring_cap = np.int64(ctl[_K_RINGCAP])
+    at = np.int64(ctl[_K_RING])
+    drawn = np.int64(ctl[_K_DRAWN])
+    draws = np.int64(ctl[_K_DRAWS])
+    lever = ctl[_K_LEVER:_K_LEVER_END]
+    for j in range(caps):
+        i = cap_ticks[j]
+        t_ms = (k + 1 + i) * dt_ms
+        pose = sonar_pose_nb(states[i, 0:6], lever)
+        d = draws + (drawn + j) * DRAW_WIDTH
+        r = at + ((ring0 + n_ring + j) % ring_cap) * _RING_W
+        if capture_nb(S, pose, t_ms / 1000.0, ctl[d:d + DRAW_U], ctl[d + DRAW_U:d + DRAW_WIDTH],
+                      ctl[r:r + DET_SIZE]) < 0:
+            return False
+        ctl[r + DET_SIZE] = t_ms + ctl[_K_LAT_MS]
+    ctl[_K_DRAWN] = drawn + caps
+    n_ring += caps
+    if d_tick >= 0:
+        r = at + ring0 * _RING_W
+        o = np.int64(ctl[_K_DET])
+        for c in range(DET_SIZE):
+            ctl[o + c] = ctl[r + c]
+        ctl[_K_NDET] = 1.0
+        ctl[_K_DET_MS] = ctl[r + DET_SIZE]
+        ctl[_K_DET_I] = d_tick
+        ring0 = (ring0 + 1) % ring_cap
+        n_ring -= 1
+    else:
+        ctl[_K_NDET] = 0.0
+    ctl[_K_RING0] = ring0
+    ctl[_K_NRING] = n_ring
+    return True
+
+
+@njit(cache=True)
+def kit_detection_nb(sk):  # pragma: no cover - compiled
+    """The detection the kit's last period delivered: its numbers
+    (``sim.sonar.fixlevel.DET_SIZE``, the layout of ``D_T`` ...), or an empty array when it
+    delivered none (:meth:`Simulator.stretch_detection` makes the object)."""
+    ctl = sk[SK_CTL]
+    if ctl[_K_NDET] == 0.0:
+        return ctl[0:0]
+    o = np.int64(ctl[_K_DET])
+    return ctl[o:o + DET_SIZE]
 
 
 @njit(cache=True)
@@ -622,7 +800,7 @@ class Simulator:
         #: faces, posts, the wave table, the depth port's wave components: :meth:`stretch_kit`)
         self._kit: tuple | None = None
         self._kit_ctl = np.zeros(0)
-        self._kit_key: tuple = (0, 0, None, None, None, None)
+        self._kit_key: tuple = (0, 0, None, None, None, None, None)
         self._state_view = self._model.x[0:12]
         self._state_view.flags.writeable = False
         self._after_ticks(self._model.k, self._model.x[0:12].reshape(1, 12))
@@ -1044,7 +1222,8 @@ class Simulator:
 
     # ------------------------------------------------------------------ the stretch
     def stretch_kit(self, n: int, stop_t: float = math.inf,
-                    periods: int = STRETCH_PERIODS) -> SimKit | None:
+                    periods: int = STRETCH_PERIODS, sonar_windows=(),
+                    deliver: bool = False) -> SimKit | None:
         """The arrays for a stretch of control periods of ``n`` physics ticks each
         (:func:`sim_tick_nb`, :func:`send_tau_nb`), or None where a stretch is not exact:
         no sensors, a scanning sonar, thrusters not ideal or a thruster fault (the shaped
@@ -1065,6 +1244,19 @@ class Simulator:
         is the one made last, refreshed. A period ending at or after ``stop_t`` (s) returns
         :data:`SIM_STOP` (a fault's next change: ``SimLink.stretch_kit``).
 
+        At fix fidelity the kit captures and delivers the sonar's pings itself
+        (:func:`sim_tick_nb`: rendered compiled, :func:`sim.sonar.fixlevel.capture_nb`, on
+        draw_ahead`; the pings waiting for their delivery carried in and out); with
+        ``deliver`` a period that delivers one holds it in the kit's detection slot
+        (:func:`kit_detection_nb`, :meth:`stretch_detection`: the driver hands it to the
+        engine) and logs its time for the link's sonar, without it such a period is refused
+        (:data:`SIM_SONAR`, the ping Python's: the poll's sample). A ping captured
+        in one of ``sonar_windows`` ((t0, t1) s: the fault injector's windows of the faults
+        that drop or alter a detection) is delivered by Python (:data:`SIM_SONAR`), as is a
+        ping the compiled render cannot take; a world or model it cannot take at all
+        (:func:`sim.sonar.fixlevel.capture_tables` None) leaves the captures owed, as at
+        image fidelity.
+
         Parameters
         ----------
         n : int
@@ -1073,6 +1265,10 @@ class Simulator:
             The kit's stop time, s.
         periods : int
             The periods the kit is made for, >= 1.
+        sonar_windows : sequence of (float, float)
+            Where a delivered detection is Python's (captured at t0 <= t < t1, s).
+        deliver : bool
+            The driver takes the kit's delivered detections (fix fidelity).
         """
         sensors = self.sensors
         if (sensors is None or self.scanner is not None or not self._thr_ideal
@@ -1091,19 +1287,25 @@ class Simulator:
             except ValueError:                # (the per-period path raises it at its sample)
                 return None
         faces, posts = self._obstacle_rows()
+        S = self._capture_tables()
+        per_ms = self._sonar_period_ms if self.sonar is not None else 0.0
         key = self._kit_key
         if (key[0] != n or key[1] < periods or key[2] is not faces or key[3] is not posts
-                or key[4] is not self._model.Wv or key[5] is not head):
+                or key[4] is not self._model.Wv or key[5] is not head
+                or key[6] != (S is not None, per_ms)):
             n, periods = int(n), int(periods)
             if n < 1 or periods < 1:
                 raise ValueError(f"stretch_kit: n={n} and periods={periods} must be >= 1")
             # (room for at least STRETCH_PERIODS: a shorter stretch's kit is the same array)
-            self._kit_arena(n, max(periods, key[1], STRETCH_PERIODS), faces, posts, head)
+            self._kit_arena(n, max(periods, key[1], STRETCH_PERIODS), faces, posts, head,
+                            S is not None, per_ms)
         sensors.draw_ahead(int(periods) * n * self.dt_ms)
         kit = self._kit
-        if kit is None or kit[SK_NOISE] is not sensors._noise:    # (noise drawn: a new array)
+        cap_arr = S if S is not None else _NO_TABLES
+        if (kit is None or kit[SK_NOISE] is not sensors._noise    # (noise drawn: a new array)
+                or kit[SK_CAP] is not cap_arr):
             kit = self._kit = (self._kit_ctl, self._cmd, self._model._buf, sensors._st,
-                               sensors._sched, sensors._noise)
+                               sensors._sched, sensors._noise, cap_arr)
         ctl = self._kit_ctl
         ctl[_K_K] = self._model.k
         ctl[_K_ARMED] = 1.0 if self._armed else 0.0
@@ -1112,40 +1314,133 @@ class Simulator:
         ctl[_K_OWED] = 0.0
         ctl[_K_STOP_T] = stop_t
         ctl[_K_PERIODS] = ctl[_K_M] = ctl[_K_LOG] = 0.0
+        ctl[_K_FIX] = 0.0
+        ctl[_K_NDET] = 0.0
+        if S is not None:
+            self._fix_kit_in(ctl, periods * n * self.dt_ms, sonar_windows)
+            ctl[_K_DELIVER] = 1.0 if deliver else 0.0
         return kit
 
+    def _capture_tables(self) -> np.ndarray | None:
+        """The fix-level sonar's capture tables for the world now
+        (:meth:`sim.sonar.fixlevel.FixLevelSonar.tables_for`), or None: another sonar or
+        none, a scanning one, a world or model the compiled render cannot take."""
+        sonar = self.sonar
+        if type(sonar) is not FixLevelSonar or self.scanner is not None:
+            return None
+        return sonar.tables_for(self.world)
+
+    def _fix_kit_in(self, ctl: np.ndarray, span_ms: float, windows) -> None:
+        """The fix-level sonar's state put into a new kit's own array (:data:`_K_FIX` ...):
+        the lever arm, the pings' draws for ``span_ms`` of periods drawn ahead, the pings
+        waiting for their delivery (their numbers and times), the fault windows; the kit
+        captures only when all of it fits (else its captures are owed: image fidelity's
+        way)."""
+        pending = self._pending
+        ring, ring_cap = int(ctl[_K_RING]), int(ctl[_K_RINGCAP])
+        wins = list(windows)
+        if len(pending) > ring_cap or len(wins) > int(ctl[_K_WINCAP]):
+            return
+        for j, (due, det) in enumerate(pending):
+            r = ring + j * _RING_W
+            if not detection_numbers(det, ctl[r:r + DET_SIZE]):
+                return
+            ctl[r + DET_SIZE] = due
+        ctl[_K_RING0], ctl[_K_NRING] = 0.0, len(pending)
+        rows = self.sonar.draw_ahead(int(span_ms // self._sonar_period_ms) + 2)
+        nd = min(rows.shape[0], int(ctl[_K_NDRAWS_CAP]))
+        d = int(ctl[_K_DRAWS])
+        ctl[d:d + nd * DRAW_WIDTH] = rows[:nd].ravel()
+        ctl[_K_NDRAWS], ctl[_K_DRAWN] = nd, 0.0
+        w = int(ctl[_K_WIN])
+        for i, (t0, t1) in enumerate(wins):
+            ctl[w + 2 * i], ctl[w + 2 * i + 1] = float(t0), float(t1)
+        ctl[_K_NWIN] = len(wins)
+        ctl[_K_LEVER:_K_LEVER_END] = self.lever_arm
+        ctl[_K_FIX] = 1.0
+
+    def _fix_kit_out(self, ctl: np.ndarray) -> None:
+        """A kit's fix-level sonar state back in the simulator's Python state as the
+        per-period path leaves it: the draws its pings took taken, the next capture's time,
+        the pings waiting for their delivery (made the objects the render makes)."""
+        self.sonar.take_ahead(int(ctl[_K_DRAWN]))
+        ctl[_K_DRAWN] = 0.0
+        self._next_capture_ms = float(ctl[_K_CAP_MS])
+        ring, ring_cap, r0 = int(ctl[_K_RING]), int(ctl[_K_RINGCAP]), int(ctl[_K_RING0])
+        pending = self._pending
+        pending.clear()
+        for j in range(int(ctl[_K_NRING])):
+            r = ring + ((r0 + j) % ring_cap) * _RING_W
+            pending.append((int(ctl[r + DET_SIZE]), detection_of(ctl[r:r + DET_SIZE])))
+        ctl[_K_NRING] = 0.0
+        ctl[_K_FIX] = 0.0
+
+    def stretch_detection(self, sk: SimKit) -> SonarDetection | None:
+        """The detection the kit's last period delivered (:func:`kit_detection_nb`) as the
+        :class:`core.messages.SonarDetection` the per-period path's poll hands the engine
+        (field for field; the link's fault filter passes it as it is: the kit delivers no
+        ping captured in a fault window), or None when it delivered none. The driver hands
+        it to the engine (the kit's period is done: no poll will)."""
+        d = kit_detection_nb(sk)
+        return detection_of(d) if d.shape[0] else None
+
     def _kit_arena(self, n: int, periods: int, faces: np.ndarray, posts: np.ndarray,
-                   head: WaveComponents | None) -> None:
+                   head: WaveComponents | None, fix: bool = False, per_ms: float = 0.0) -> None:
         """The kit's own array for periods of ``n`` ticks, ``periods`` of them (:data:`_K_K`
         ...): the wave table, faces, posts and the depth port's wave components (``head``)
-        copied in, room for the states and the log."""
+        copied in, room for the states and the log; with the fix-level sonar's capture
+        (``fix``; ``per_ms`` its capture period), room for the pings' draws, the pings held,
+        the detection delivered and the fault windows."""
         sensors = self.sensors
         sched, st, Wv = sensors._sched, sensors._st, self._model.Wv
         per = sum(n * self.dt_ms // int(p) + 1 for p in sched[:, 0].tolist() if p)
-        cap = periods * (per + 1)                # (a period's rows and its command)
+        cap = periods * (per + 2)                # (a period's rows, its command, a delivery)
         at = _K_SNAP + B_TAU + 6 + _C_SIZE + st.shape[0] + sched.size
+        n_draws = ring_cap = 0
+        if fix:
+            n_draws = int(periods * n * self.dt_ms // per_ms) + 2
+            ring_cap = int(self._sonar_latency_ms // per_ms) + int(n * self.dt_ms // per_ms) + 3
         parts = [(_K_WV, _K_NWV, Wv), (_K_FACES, _K_NFACES, faces), (_K_POSTS, _K_NPOSTS, posts),
                  (_K_STATES, _K_N, np.zeros((n, 12))), (_K_LOGAT, _K_LOGCAP, np.zeros((cap, 2))),
-                 (_K_HEAD, _K_NHEAD, np.zeros((0, 6)) if head is None else head.table())]
+                 (_K_HEAD, _K_NHEAD, np.zeros((0, 6)) if head is None else head.table()),
+                 (_K_DRAWS, _K_NDRAWS_CAP, np.zeros((n_draws, DRAW_WIDTH))),
+                 (_K_RING, _K_RINGCAP, np.zeros((ring_cap, _RING_W))),
+                 (_K_DET, _K_NDET, np.zeros((1, DET_SIZE))),
+                 (_K_WIN, _K_WINCAP, np.zeros((_WIN_MAX if fix else 0, 2)))]
         ctl = np.zeros(at + sum(p[2].size for p in parts))
         for where, count, a in parts:
             ctl[where], ctl[count] = at, a.shape[0]
             ctl[at:at + a.size] = a.ravel()
             at += a.size
         ctl[_K_HEAD_H] = math.nan if head is None else float(head.depth_m)
+        ctl[_K_NDET] = 0.0
         self._kit_ctl, self._kit = ctl, None
-        self._kit_key = (n, periods, faces, posts, Wv, head)
+        self._kit_key = (n, periods, faces, posts, Wv, head, (fix, per_ms))
 
-    def stretch_bound(self, period: float) -> int:
+    def stretch_bound(self, period: float, deliver: bool = False) -> int:
         """The control periods of ``period`` s from now that a stretch may run before the
         sonar stops it (:func:`sonar_bound_nb`, :func:`sim_tick_nb`'s rule: a frame's
         delivery is a Python period, :meth:`_after_ticks`; a capture is owed by the kit and
         rendered at its end); 0 with a scanning sonar or no sensors, a large number (2**31)
-        with no sonar."""
+        with no sonar. With the fix-level sonar's compiled capture the kit captures its pings
+        (:meth:`stretch_kit`): only the next delivery bounds it (the periods ending before
+        it), and nothing with ``deliver`` (the kit delivers too)."""
         n = round(period * 1000.0 / self.dt_ms)
         if self.scanner is not None or self.sensors is None or n < 1:
             return 0
         cap, due, per, lat = self._sonar_times()
+        if self._capture_tables() is not None:   # (fix fidelity: the kit's own pings)
+            if deliver:
+                return 2 ** 31
+            k, dt_ms = self._model.k, self.dt_ms
+            if cap != math.inf:               # the next capture's tick, and its delivery
+                i = max(k + 1, int(math.ceil((cap - 1e-9) / dt_ms)))
+                while i > k + 1 and (i - 1) * dt_ms >= cap - 1e-9:
+                    i -= 1
+                while not i * dt_ms >= cap - 1e-9:
+                    i += 1
+                due = min(due, i * dt_ms + lat)
+            return _periods_before(k, n, dt_ms, due)
         return sonar_bound_nb(self._model.k, n, self.dt_ms, cap, due, per, lat, 2 ** 31)
 
     def _sonar_times(self) -> tuple[float, float, float, float]:
@@ -1163,7 +1458,8 @@ class Simulator:
         per-period path leaves it (the tick counter, no contact after a period done, the
         sensors' rows of the last period, the sonar's capture a period owed rendered from its
         tick's state: :meth:`_capture`, the frame held for its delivery; the sonar's stream
-        drawn by nothing else, its draws are the per-period path's); the kit is ended (every later period returns
+        drawn by nothing else, its draws are the per-period path's; at fix fidelity the
+        draws the kit's pings took, the next capture's time and the pings still held); the kit is ended (every later period returns
         :data:`SIM_STOP`). Returns the kit's log rows ((L, 2): device, time s) for the
         link's health, and empties it."""
         ctl = sk[SK_CTL]
@@ -1175,6 +1471,8 @@ class Simulator:
         if ctl[_K_OWED]:                      # the capture a period owed, rendered now
             ctl[_K_OWED] = 0.0
             self._capture(int(ctl[_K_OWE_T]), ctl[_K_OWE_X:_K_OWE_X + 12].copy())
+        if ctl[_K_FIX]:                       # the pings' draws, next capture and queue
+            self._fix_kit_out(ctl)
         ctl[_K_STOP_T] = -math.inf
         L = int(ctl[_K_LOG])
         ctl[_K_LOG] = 0.0

@@ -14,7 +14,7 @@ import pytest
 from sim.link import SimLink
 from sim.params import make_params
 from sim.scenario import PAPER_WAVES, build, parse_scenario
-from sim.simulator import (_K_OWED, SIM_NEAR, SIM_SONAR, SIM_STOP, SIM_TAU, SK_BUF, SK_CMD, SK_CTL, SK_SCHED,
+from sim.simulator import (_K_DET_I, _K_OWED, SIM_NEAR, SIM_SONAR, SIM_STOP, SIM_TAU, SK_BUF, SK_CMD, SK_CTL, SK_SCHED,
                            SK_ST, Simulator, kit_time_nb, send_tau_nb, sim_tick_nb)
 from sim.waves import ReflectedSea, RegularWave, medium_jonswap, numpy_sum_nb, wave_pressure_head_nb
 from sim.world import Current, Wall, World
@@ -93,21 +93,27 @@ def _python_tick(link: SimLink, k: int) -> list:
     return samples
 
 
-def _hand_rows(link, rows, m) -> None:
+def _hand_rows(link, rows, m, kit=None) -> None:
     """The sensors' rows ``rows[:m]`` as the sample objects ``poll`` returns (the suite's
-    ``rows_samples``, through the link's fault filter as ``advance`` passes them), queued on
-    the link; their times are the kit's log's, not counted again."""
+    ``rows_samples``, through the link's fault filter as ``advance`` passes them), and the
+    detection the kit's period delivered (``Simulator.stretch_detection``) after its tick's
+    rows, queued on the link; their times are the kit's log's, not counted again."""
     samples = link.sim.sensors.rows_samples(rows, m, False)
+    det = link.sim.stretch_detection(kit) if kit is not None else None
+    if det is not None:
+        tick = kit[SK_CTL][_K_DET_I]
+        samples.insert(int(np.count_nonzero(rows[:m, 7] <= tick)), det)
     if link.faults is not None and samples:
         samples = link.faults.filter(samples)
     link._queue.extend(samples)
 
 
 def _run_both(ticks: int, text: str = TEXT, fidelity: str = "fix", bounded: bool = True,
-              make=None):
+              make=None, deliver: bool = True):
     """The same run stepped both ways, compared every tick; returns what the stretches did.
     ``bounded``: each stretch as long as the link's bound, else until the kit refuses;
-    ``make``: the (simulator, link) builder (else the scenario ``text``'s). Each period's
+    ``make``: the (simulator, link) builder (else the scenario ``text``'s); ``deliver``:
+    the kit delivers the fix-level sonar's pings (else refuses their periods). Each period's
     samples the kit's way are its rows made into samples and queued on the link
     (:func:`_hand_rows`) and polled."""
     make = make or (lambda: _build(text, fidelity))
@@ -125,8 +131,8 @@ def _run_both(ticks: int, text: str = TEXT, fidelity: str = "fix", bounded: bool
         assert [repr(s) for s in samples] == [repr(s) for s in want], f"tick {k}"
 
     while k < ticks:
-        bound = min(link.stretch_bound(PERIOD), ticks - k) if bounded else ticks - k
-        kit = link.stretch_kit(PERIOD) if bound else None
+        bound = min(link.stretch_bound(PERIOD, deliver), ticks - k) if bounded else ticks - k
+        kit = link.stretch_kit(PERIOD, deliver=deliver) if bound else None
         if kit is None:
             samples = _python_tick(link, k)
             check(samples, sim.state.tolist())
@@ -138,7 +144,7 @@ def _run_both(ticks: int, text: str = TEXT, fidelity: str = "fix", bounded: bool
             if m < 0:
                 codes[m] = codes.get(m, 0) + 1
                 break
-            _hand_rows(link, rows, m)        # (as an engine's broken tick takes them)
+            _hand_rows(link, rows, m, kit)   # (as an engine's broken tick takes them)
             samples = link.poll()
             t = kit_time_nb(kit)
             assert send_tau_nb(kit, _command(k)) == 0
@@ -172,18 +178,28 @@ def test_a_stretch_is_the_per_period_path_through_a_current_waves_faults_sonar_a
     past tau_max in a current, through a thruster fault, a DVL lock loss and a current
     surge: every period's state and samples and the link's health at each stretch's end are
     the per-period path's. With the link's bound the kit runs every period it is given
-    but those that come near the wall; without, it refuses the frames' deliveries, the
-    faults' starts and the wall's contacts itself, and those go the Python way. A capture's
-    period is the kit's, the frame rendered at the stretch's end (note_stretch)."""
+    but those that come near the wall and the clutter storm's deliveries (the faults'
+    filter alters them: Python's); without, it refuses the faults' starts and the wall's
+    contacts itself too, and those go the Python way. At fix fidelity a ping's capture and
+    delivery are the kit's (the compiled render; the detection handed on from the kit's
+    slot), none owed."""
     stretched, codes, sim = _run_both(250, TEXT_NO_REARM, bounded=bounded)
     assert sim.contacts, "the vehicle reached the wall"
+    assert OWED not in codes
+    assert codes.get(SIM_NEAR, 0) >= 1 and codes.get(SIM_SONAR, 0) >= 1   # (the storm's)
     if bounded:                          # (a contact is no event known ahead)
-        assert set(codes) == {SIM_NEAR, OWED}
+        assert set(codes) == {SIM_NEAR, SIM_SONAR}
     else:
-        assert codes.get(SIM_NEAR, 0) >= 1 and codes.get(SIM_SONAR, 0) >= 5
-        assert codes.get(OWED, 0) >= 5
         assert codes.get(SIM_STOP, 0) >= 2
-    assert stretched > 100
+    assert stretched > 120
+
+
+def test_a_kit_whose_driver_takes_no_delivery_captures_compiled_and_refuses_the_deliveries():
+    """At fix fidelity without ``deliver`` the kit still captures its pings compiled (none
+    owed) but refuses each period that delivers one (SIM_SONAR: the ping a sample of the
+    Python period's poll): 150 periods (3 s, 6 pings) both ways equal."""
+    stretched, codes, _ = _run_both(150, TEXT_NO_REARM, bounded=False, deliver=False)
+    assert OWED not in codes and codes.get(SIM_SONAR, 0) >= 3 and stretched > 100
 
 
 def test_a_stretch_at_image_fidelity_is_the_per_period_path_its_frames_rendered_at_its_end():
@@ -305,12 +321,16 @@ def test_an_active_fault_gives_no_kit_and_a_quiet_injector_bounds_the_stretch_by
     assert inj.quiet_until(0.0) == 0.0 and link.stretch_kit(PERIOD) is None
     _python_tick(link, 0)                 # (the injector's first before_step)
     assert inj.quiet_until(sim.t) == 1.13
-    # the frame captured at 0 s delivered at 0.2 s: the periods ending at 0.04 ... 0.18 s
+    # the frame captured at 0 s delivered at 0.2 s: the periods ending at 0.04 ... 0.18 s,
+    # unless the kit delivers it (the driver takes it from the kit: then the injector's
+    # next start bounds the stretch)
     assert sim._pending[0][0] == 200 and sim.stretch_bound(PERIOD) == 8
     assert link.stretch_bound(PERIOD) == 8
+    assert sim.stretch_bound(PERIOD, True) == 2 ** 31
+    assert link.stretch_bound(PERIOD, True) == 55   # 0.02 + 55 x 0.02 = 1.12 s
     sim._pending.clear()                            # (as if no frame were due)
     sim._next_capture_ms = math.inf
-    assert link.stretch_bound(PERIOD) == 55         # 0.02 + 55 x 0.02 = 1.12 s
+    assert link.stretch_bound(PERIOD) == 55
     assert [inj.quiet_until(t) for t in (1.2, 1.8, 2.3, 3.0, 3.2, 14.0)] == [
         1.2, 2.27, 2.3, 3.07, 3.2, math.inf]
     k = 1

@@ -93,12 +93,27 @@ def warm_stretch_sim(link) -> None:
     wave_pressure_head_nb(0.0, 0.0, 0.0, 0.5, comps.table(), float(comps.depth_m))  # Python
     numpy_sum_nb(np.zeros(3))                            # calls it (sim.sensors)
     link.poll()
-    kit = link.stretch_kit(0.02)
+    kit = link.stretch_kit(0.02, deliver=True)
     if kit is not None:
         sim_tick_nb(kit, np.empty((64, 8)))
         kit_time_nb(kit)
         send_tau_nb(kit, np.zeros(4))
+        link.sim.stretch_detection(kit)      # (sim.simulator.kit_detection_nb)
+        link.count_now(kit)
         link.note_stretch(kit)
+    warm_fix_capture(link.sim)
+
+
+def warm_fix_capture(sim) -> None:
+    """The fix-level sonar's compiled capture called on its own, as its tests call it
+    (sim.sonar.fixlevel.capture_nb, _beam_products_nb; sim.simulator.sonar_pose_nb)."""
+    from sim.simulator import sonar_pose_nb
+    from sim.sonar.fixlevel import DET_SIZE, _beam_products_nb, capture_nb
+    S = sim.sonar.tables_for(sim.world) if hasattr(sim.sonar, "tables_for") else None
+    if S is not None:
+        capture_nb(S, sonar_pose_nb(sim.eta, sim.lever_arm), 0.0, np.full(10, 0.5), np.zeros(8),
+                   np.empty(DET_SIZE))
+    _beam_products_nb(np.ones((2, 2)), np.ones((1, 2)))
 
 
 def main() -> None:

@@ -46,10 +46,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from numba import njit
+from llvmlite import ir
+from numba import njit, types
+from numba.core import cgutils
+from numba.core.extending import intrinsic
 
 from core.detect.extent import END_BEAMS, END_MARGIN_M, END_MAX_INCIDENCE_DEG
-from core.fossen import wrap
+from core.fossen import wrap, wrap_nb
 from core.messages import DetectedLine, SonarDetection, WallTruth
 from sim.sonar.config import SonarConfig
 from sim.world import World
@@ -454,7 +457,7 @@ def beam_walls(p_xy: np.ndarray, psi_head: float, world: World, bearings: np.nda
     if met is None:                   # a signed zero at an end: the interval made again here
         return _beam_walls_signed_zero(np.array([p0, p1]), psi_head, nd, da, N, P, A, H, normal,
                                        r_min, r_max)
-    dist = dist.tolist()
+    dist, normal = dist.tolist(), normal.tolist()
     out = [BeamWall(i, dist[i], wrap(psi_head - normal[i]), n, lo, hi, e_lo, e_hi)
            for i, n, lo, hi, e_lo, e_hi in met]
     if len(out) > 1:
@@ -476,7 +479,7 @@ def _beam_walls_signed_zero(p, psi_head, nd, da, N, P, A, H, normal, r_min, r_ma
             idx = np.flatnonzero(who == i)
             s = (dist[i] / nd[idx, i]) * da[idx, i]
             lo, hi = float(s.min()), float(s.max())
-        out.append(BeamWall(i, float(dist[i]), wrap(psi_head - normal[i]), int(beams[i]), lo, hi,
+        out.append(BeamWall(i, float(dist[i]), wrap(psi_head - float(normal[i])), int(beams[i]), lo, hi,
                             _end_kind(int(first[i]) - 1, i, -1.0, lo, nd, da, dist, who, r_min, r_max),
                             _end_kind(int(last[i]) + 1, i, 1.0, hi, nd, da, dist, who, r_min, r_max)))
     out.sort(key=lambda b: -b.beams)
@@ -608,6 +611,496 @@ def _end_kind(k, i, side, edge, nd, da, dist, who, r_min, r_max):  # pragma: no 
     return WALL_END if n_past >= END_BEAMS else HIDDEN_END
 
 
+# ------------------------------------------------------------------ the compiled capture
+# One ping of :meth:`FixLevelSonar.render` from arrays (the lockstep stretch's capture,
+# sim.simulator.sim_tick_nb, renders it without a break): the walls the beams meet
+# (:func:`beam_walls_nb`, the geometry of :func:`beam_walls`), the wall ahead and the wall
+# faced (:func:`_nearest_ahead_nb`, :func:`_facing_nb`: sim.world.World's rules) and the
+# detection's draws (:func:`_detection_nb`), which :meth:`FixLevelSonar.render` calls too:
+# the one rule, two callers. Its numbers go into a fixed layout (:data:`DET_SIZE`), which
+# :func:`detection_of` makes into the SonarDetection.
+
+@intrinsic
+def _fma(typingctx, a, b, c):  # pragma: no cover - compiled
+    """``a * b + c`` rounded once (LLVM's fma: the FMA instruction the BLAS kernels use)."""
+    sig = types.float64(types.float64, types.float64, types.float64)
+
+    def codegen(context, builder, signature, args):
+        d = ir.DoubleType()
+        fn = cgutils.get_or_insert_function(builder.module, ir.FunctionType(d, [d, d, d]),
+                                            "llvm.fma.f64")
+        return builder.call(fn, [context.cast(builder, v, t, types.float64)
+                                 for v, t in zip(args, signature.args)])
+    return sig, codegen
+
+
+@njit(cache=True, nogil=True)
+def _beam_products_nb(D, V):  # pragma: no cover - compiled
+    """``D @ V.T`` ((B, 2) by (W, 2): (B, W)) as numpy's matmul gives it here, to the bit:
+    one wall (W = 1) is a matrix-vector product, OpenBLAS's dgemv (``fma(d0, v0, d1 v1)``),
+    more are its dgemm (``fma(d1, v1, d0 v0)``): the Haswell kernels' order of their fused
+    multiply-adds over the two terms (tests/test_stretch_sim_capture.py checks both against
+    numpy on random fans and walls)."""
+    n_b, n_w = D.shape[0], V.shape[0]
+    out = np.empty((n_b, n_w))
+    for b in range(n_b):
+        d0, d1 = D[b, 0], D[b, 1]
+        for w in range(n_w):
+            if n_w == 1:
+                out[b, w] = _fma(d0, V[w, 0], d1 * V[w, 1])
+            else:
+                out[b, w] = _fma(d1, V[w, 1], d0 * V[w, 0])
+    return out
+
+
+#: a wall met, as :func:`beam_walls_nb` writes it (a row of ``met``): :class:`BeamWall`'s
+#: index, x, psi, beams, s_lo, s_hi, end_lo, end_hi
+MET_WIDTH = 8
+
+
+@njit(cache=True, nogil=True)
+def beam_walls_nb(p0, p1, psi_head, bearings, N, P, A, H, normal, r_min, r_max, met
+                  ):  # pragma: no cover - compiled
+    """:func:`beam_walls` compiled: the walls the beams meet into ``met`` ((W, 8), a row a
+    wall, :data:`MET_WIDTH`), most beams first (a stable sort, as ``list.sort``); returns
+    how many, or -1 where an interval ends at a zero (its sign is numpy's reduction's:
+    :func:`_beam_walls_signed_zero`, Python's). ``normal``: the walls' normal directions
+    (rad, :func:`wall_arrays`'); the other arrays as :func:`_walls_met` takes them."""
+    if N.shape[0] == 0:
+        return 0
+    D = _beam_directions_nb(psi_head, bearings)
+    nd = _beam_products_nb(D, N)
+    da = _beam_products_nb(D, A)
+    dist, found = _walls_met(nd, da, P, N, A, H, p0, p1, r_min, r_max)
+    if found is None:
+        return -1
+    m = 0
+    for item in found:
+        i = item[0]
+        met[m, 0] = i
+        met[m, 1] = dist[i]
+        met[m, 2] = wrap_nb(psi_head - normal[i])
+        met[m, 3] = item[1]
+        met[m, 4] = item[2]
+        met[m, 5] = item[3]
+        met[m, 6] = item[4]
+        met[m, 7] = item[5]
+        j = m                         # (insertion: a wall after those with as many beams)
+        while j > 0 and met[j - 1, 3] < met[j, 3]:
+            for c in range(MET_WIDTH):
+                met[j - 1, c], met[j, c] = met[j, c], met[j - 1, c]
+            j -= 1
+        m += 1
+    return m
+
+
+@njit(cache=True, nogil=True)
+def _face_distance_nb(F, w, p0, p1):  # pragma: no cover - compiled
+    """:meth:`sim.world.Wall.distance` of wall ``w`` (``F``: (W, 4) its ``_face``, nx, ny,
+    px, py) from the point (p0, p1), m."""
+    return F[w, 0] * (F[w, 2] - p0) + F[w, 1] * (F[w, 3] - p1)
+
+
+@njit(cache=True, nogil=True)
+def _facing_nb(F, normal_m, p0, p1, psi):  # pragma: no cover - compiled
+    """:meth:`sim.world.World.facing_wall`'s wall's index (-1: none): the smallest
+    ``|relative_yaw|`` among the walls the point is on the water side of. ``normal_m``: the
+    walls' ``math.radians(normal_deg)``."""
+    best, best_a = -1, np.inf
+    for w in range(F.shape[0]):
+        if _face_distance_nb(F, w, p0, p1) <= 0.0:
+            continue
+        a = abs(wrap_nb(psi - normal_m[w]))
+        if a < best_a:
+            best, best_a = w, a
+    return best
+
+
+#: math.radians(90.0): sim.world.World.nearest_wall_ahead's bound
+_AHEAD = math.radians(90.0)
+
+
+@njit(cache=True, nogil=True)
+def _nearest_ahead_nb(F, normal_m, p0, p1, psi):  # pragma: no cover - compiled
+    """:meth:`sim.world.World.nearest_wall_ahead`'s wall's index (-1: none)."""
+    best, best_d = -1, np.inf
+    for w in range(F.shape[0]):
+        d = _face_distance_nb(F, w, p0, p1)
+        if d <= 0.0 or abs(wrap_nb(psi - normal_m[w])) > _AHEAD:
+            continue
+        if d < best_d:
+            best, best_d = w, d
+    return best
+
+
+#: a detection's numbers (:func:`_detection_nb`, :func:`detection_of`): t s, x m, psi rad,
+#: points, inliers, rms_m, the extent (lo, hi) m, end_seen (lo, hi; 1.0/0.0), the further
+#: lines (0 or 1) and the line's x, psi, inliers, angle, corner (X, Y), corner_s,
+#: corner_gap_m, a truth (1.0/0.0) and its x, psi, the sound speed m/s
+(D_T, D_X, D_PSI, D_POINTS, D_INLIERS, D_RMS, D_LO, D_HI, D_SEEN_LO, D_SEEN_HI, D_OTHERS,
+ D_OX, D_OPSI, D_OINL, D_OANGLE, D_OCX, D_OCY, D_OCS, D_OGAP, D_TRUTH, D_TX, D_TPSI,
+ D_SOUND) = range(23)
+DET_SIZE = 23
+#: a ping's pre-drawn numbers: ``rng.random(10)`` then ``rng.standard_normal(8)``, the
+#: order :meth:`FixLevelSonar.render` draws them (every ping, whatever its outcome)
+DRAW_U, DRAW_Z = 10, 8
+DRAW_WIDTH = DRAW_U + DRAW_Z
+
+# the capture's tables (:func:`capture_tables`, one float64 array): scalars, then the
+# offsets of its arrays
+(_S_K, _S_YAW, _S_RMIN, _S_RMAX, _S_SOUND, _S_PFALSE, _S_END, _S_SECOND, _S_EMPTY) = (
+    0, 1, 2, 3, 4, 5, 6, 15, 24)
+# (the end kinds' p_seen, s_bias_m, s_sd_m at _S_END + 3 (kind - 1); the second line's
+# min_beams, inl_per_beam, p, x_bias_m, x_sd_m, psi_bias_deg, psi_sd_deg, gap_mean_m,
+# gap_sd_m; the empty search's points' mean and sd)
+_SECOND_KEYS = ("min_beams", "inl_per_beam", "p", "x_bias_m", "x_sd_m", "psi_bias_deg",
+                "psi_sd_deg", "gap_mean_m", "gap_sd_m")
+(_S_NX, _S_NPSI, _S_NPITCH, _S_NQ, _S_NW, _S_NB, _S_GRID, _S_GNX, _S_GNPSI, _S_GNOFF) = range(26, 36)
+(_S_XS, _S_PSIS, _S_PITCHES, _S_LEVELS, _S_Q, _S_CELLS, _S_POOLS, _S_WALLS, _S_BEARINGS,
+ _S_GX, _S_GPSI, _S_GOFF, _S_GP, _S_POOLAT) = range(36, 50)
+_S_HEAD = 50
+
+
+def capture_tables(sonar: "FixLevelSonar", world: World) -> np.ndarray | None:
+    """The arrays :func:`capture_nb` renders a ping of ``sonar`` in ``world`` from, as one
+    float64 array: the head's figures, the walls (:func:`wall_arrays`, their faces and
+    ``math.radians(normal_deg)``), the fan's bearings and the model's tables (the grid's
+    axes, quantile levels and :func:`_good_fix_nb`'s table, every cell's figures in
+    :data:`CELL_FIELDS`' order, the outliers' pools, the end and second-line statistics,
+    the wall-end grid's chances, NaN where it has none). None where the compiled render
+    cannot take the ping: the model's axes or levels not rising (its Python draws), a
+    wall twice in the world (the render tells walls apart by identity)."""
+    m = sonar.model
+    tables = m.tables()
+    walls = tuple(world.walls)
+    if tables is None or len({id(w) for w in walls}) != len(walls):
+        return None
+    from sim.world import _face
+    xs, psis, pitches, levels, Q = tables
+    cells = np.stack([m.cells[f] for f in CELL_FIELDS], axis=-1)
+    N, P, A, H, normal = wall_arrays(world)
+    F = np.array([_face(w) for w in walls], float).reshape(-1, 4)
+    normal_m = np.array([math.radians(w.normal_deg) for w in walls], float)
+    W = len(walls)
+    wall_block = np.concatenate([N.ravel(), P.ravel(), A.ravel(), H, normal, F.ravel(), normal_m])
+    pools = [np.asarray(p, float).reshape(-1, 5) for p in m.outliers]
+    pool_at = np.array([(0.0, 0.0)] * len(pools)).reshape(-1, 2)
+    at = 0
+    for b, p in enumerate(pools):
+        pool_at[b] = (at, p.shape[0])
+        at += p.shape[0]
+    pool_rows = np.concatenate([p.ravel() for p in pools]) if pools else np.zeros(0)
+    grid = m.end_grid()
+    if grid is None:
+        gx = gpsi = goff = np.zeros(0)
+        gp = np.zeros(0)
+    else:
+        gx, gpsi, goff = (np.asarray(a, float) for a in grid[:3])
+        gp = np.array([[[[math.nan if v is None else float(v) for v in pair] for pair in row]
+                        for row in plane] for plane in grid[3]], float).reshape(
+                            gx.size, gpsi.size, goff.size, 2)
+    parts = [(_S_XS, xs), (_S_PSIS, psis), (_S_PITCHES, pitches), (_S_LEVELS, levels), (_S_Q, Q),
+             (_S_CELLS, cells), (_S_POOLS, pool_rows), (_S_POOLAT, pool_at), (_S_WALLS, wall_block),
+             (_S_BEARINGS, sonar.bearings), (_S_GX, gx), (_S_GPSI, gpsi), (_S_GOFF, goff),
+             (_S_GP, gp)]
+    S = np.zeros(_S_HEAD + sum(np.asarray(a).size for _, a in parts))
+    at = _S_HEAD
+    for where, a in parts:
+        a = np.ascontiguousarray(a, float).ravel()
+        S[where] = at
+        S[at:at + a.size] = a
+        at += a.size
+    k = sonar._range_read
+    S[_S_K], S[_S_YAW] = k, sonar._mount_yaw
+    S[_S_RMIN], S[_S_RMAX] = sonar.min_range_m / k, sonar._r_max / k
+    S[_S_SOUND] = sonar.config.sound_speed
+    S[_S_PFALSE] = m.end["p_false_end"]
+    for kind, name in END_KINDS.items():
+        e = m.end[name]
+        S[_S_END + 3 * (kind - 1):_S_END + 3 * kind] = (e["p_seen"], e["s_bias_m"], e["s_sd_m"])
+    S[_S_SECOND:_S_SECOND + 9] = [m.second[key] for key in _SECOND_KEYS]
+    S[_S_EMPTY] = m.meta.get("empty_points_mean", 0.0)
+    S[_S_EMPTY + 1] = m.meta.get("empty_points_sd", 0.0)
+    S[_S_NX], S[_S_NPSI], S[_S_NPITCH], S[_S_NQ] = xs.size, psis.size, pitches.size, levels.size
+    S[_S_NW], S[_S_NB] = W, sonar.bearings.size
+    S[_S_GRID] = 0.0 if grid is None else 1.0
+    S[_S_GNX], S[_S_GNPSI], S[_S_GNOFF] = gx.size, gpsi.size, goff.size
+    return S
+
+
+@njit(cache=True, nogil=True)
+def _part(S, where, size):  # pragma: no cover - compiled
+    """The ``size`` items of :func:`capture_tables`' array at its offset ``S[where]``."""
+    a = np.int64(S[where])
+    return S[a:a + size]
+
+
+@njit(cache=True, nogil=True)
+def _walls_of(S):  # pragma: no cover - compiled
+    """The walls' N, P, A (W, 2), H, normal (W,), faces F (W, 4), normal_m (W,)."""
+    W = np.int64(S[_S_NW])
+    b = _part(S, _S_WALLS, 13 * W)
+    return (b[0:2 * W].reshape((W, 2)), b[2 * W:4 * W].reshape((W, 2)),
+            b[4 * W:6 * W].reshape((W, 2)), b[6 * W:7 * W], b[7 * W:8 * W],
+            b[8 * W:12 * W].reshape((W, 4)), b[12 * W:13 * W])
+
+
+@njit(cache=True, nogil=True)
+def _above0(v):  # pragma: no cover - compiled
+    """Python's ``max(0.0, v)``: ``v`` where it is above 0, else 0.0 (-0.0 and NaN too)."""
+    return v if v > 0.0 else 0.0
+
+
+@njit(cache=True, nogil=True)
+def _edge_nb(S, s, kind, side, z, u, e_open, wx, wpsi):  # pragma: no cover - compiled
+    """One end of the extent (``side`` -1 low, +1 high; :meth:`FixLevelSonar._edge`'s rule):
+    the beams' edge ``s`` (true m) plus the measured error there (``e_open`` at the fan's
+    edge or range; the end kind's bias and spread at a wall's end or corner, outwards
+    positive), and whether the fan sees past it (1.0/0.0): at a wall's end with the
+    chance measured at the nearest end pose of the grid (the wall's distance ``wx`` m and
+    yaw ``wpsi`` rad, the end's offset), else the kind's pooled chance."""
+    if kind == OPEN_EDGE:
+        return s + e_open, 1.0 if u < S[_S_PFALSE] else 0.0
+    e = _S_END + 3 * (kind - 1)
+    p = S[e]
+    if kind == WALL_END and S[_S_GRID] != 0.0:
+        nx, npsi, noff = np.int64(S[_S_GNX]), np.int64(S[_S_GNPSI]), np.int64(S[_S_GNOFF])
+        i = _argmin_abs(_part(S, _S_GX, nx), wx)
+        j = _argmin_abs(_part(S, _S_GPSI, npsi), math.degrees(wpsi))
+        k = _argmin_abs(_part(S, _S_GOFF, noff), side * s)
+        q = _part(S, _S_GP, nx * npsi * noff * 2)[((i * npsi + j) * noff + k) * 2
+                                                   + (0 if side < 0 else 1)]
+        if math.isfinite(q):
+            p = q
+    return s + side * (S[e + 1] + S[e + 2] * z), 1.0 if u < p else 0.0
+
+
+@njit(cache=True, nogil=True)
+def _argmin_abs(a, v):  # pragma: no cover - compiled
+    """``int(np.abs(a - v).argmin())``: the first index of the smallest distance (a NaN
+    distance: the first NaN's, as argmin)."""
+    best, d_best = 0, abs(a[0] - v)
+    if d_best != d_best:
+        return 0
+    for i in range(1, a.shape[0]):
+        d = abs(a[i] - v)
+        if d != d:
+            return i
+        if d < d_best:
+            best, d_best = i, d
+    return best
+
+
+@njit(cache=True, nogil=True)
+def _second_nb(S, met, n_met, f_main, x1, psi1, k, u, zx, zpsi, ugap, out
+               ):  # pragma: no cover - compiled
+    """The further line (:meth:`FixLevelSonar._second`'s rule: a wall met at an angle across
+    the way, beside the drawn wall line ``x1`` m, ``psi1`` rad) into ``out``'s
+    :data:`D_OTHERS` ...; returns its points."""
+    sm = _S_SECOND
+    for f in range(n_met):
+        if f == f_main or met[f, 3] < S[sm]:
+            continue
+        if abs(wrap_nb(met[f_main, 2] - met[f, 2])) < _ACROSS:
+            continue
+        inl = round(S[sm + 1] * met[f, 3])
+        if u >= S[sm + 2]:
+            return inl
+        x2 = k * met[f, 1] + S[sm + 3] + S[sm + 4] * zx
+        psi2 = met[f, 2] + math.radians(S[sm + 5] + S[sm + 6] * zpsi)
+        c1, s1, c2, s2 = math.cos(psi1), math.sin(psi1), math.cos(psi2), math.sin(psi2)
+        det = -c1 * s2 + s1 * c2
+        if abs(det) < 1e-6:
+            return 0
+        X = (x1 * -s2 + s1 * x2) / det
+        Y = (c1 * x2 - c2 * x1) / det
+        out[D_OTHERS] = 1.0
+        out[D_OX] = x2
+        out[D_OPSI] = psi2
+        out[D_OINL] = inl
+        out[D_OANGLE] = wrap_nb(psi1 - psi2)
+        out[D_OCX] = X
+        out[D_OCY] = Y
+        out[D_OCS] = s1 * X + c1 * Y
+        out[D_OGAP] = _above0(S[sm + 7] + S[sm + 8] * (2.0 * ugap - 1.0) * math.sqrt(3.0))
+        return inl
+    return 0
+
+
+@njit(cache=True, nogil=True)
+def _detection_nb(S, met, n_met, facing, pitch, t, u, z, out):  # pragma: no cover - compiled
+    """A ping's detection (:meth:`FixLevelSonar.render`'s draws, module docstring) into
+    ``out`` (:data:`DET_SIZE`, all but the truth): from the walls met (``met[:n_met]``,
+    :func:`beam_walls_nb`'s rows), the index of the wall faced (``facing``, -1: none), the
+    head's pitch (rad), the capture time ``t`` s and the ping's draws ``u`` (10 uniform),
+    ``z`` (8 standard normal)."""
+    k = S[_S_K]
+    out[D_T] = t
+    out[D_RMS] = np.nan
+    out[D_LO] = np.nan
+    out[D_HI] = np.nan
+    out[D_SEEN_LO] = 0.0
+    out[D_SEEN_HI] = 0.0
+    out[D_OTHERS] = 0.0
+    for c in range(D_OX, D_OGAP + 1):
+        out[c] = np.nan
+    out[D_SOUND] = S[_S_SOUND]
+    f_main = -1
+    for f in range(n_met):            # the front walls: the faced one, else the first
+        if abs(met[f, 2]) < _FRONT:
+            if f_main < 0 or (met[f, 0] == facing and met[f_main, 0] != facing):
+                f_main = f
+            if met[f, 0] == facing:
+                break
+    if f_main < 0:                    # nothing but clutter in the fan: a failed search
+        out[D_X] = np.nan
+        out[D_PSI] = np.nan
+        pts = round(S[_S_EMPTY] + S[_S_EMPTY + 1] * z[0])
+        out[D_POINTS] = pts if pts > 0 else 0
+        out[D_INLIERS] = 0
+        return
+    mx, mpsi, mbeams = met[f_main, 1], met[f_main, 2], met[f_main, 3]
+    nx, npsi, npitch, nq = (np.int64(S[_S_NX]), np.int64(S[_S_NPSI]), np.int64(S[_S_NPITCH]),
+                            np.int64(S[_S_NQ]))
+    levels = _part(S, _S_LEVELS, nq)
+    ci, cj, ck = _cell_nb(_part(S, _S_XS, nx), _part(S, _S_PSIS, npsi),
+                          _part(S, _S_PITCHES, npitch), mx, mpsi, pitch)
+    nf = len(CELL_FIELDS)
+    r = _part(S, _S_CELLS, nx * npsi * npitch * nf)[((ci * npsi + cj) * npitch + ck) * nf:][:nf]
+    p_fail, p_outlier, rms = r[0], r[5], r[19]
+    if u[0] < p_fail:
+        pts = round(r[1] + r[2] * z[0])
+        pts = pts if pts > 0 else 0
+        inl = round(r[3] + r[4] * z[1])
+        inl = inl if inl > 0 else 0
+        inl = inl if inl < pts else pts
+        dx = r[6] + (3.0 * r[7] + 0.05) * z[2]
+        dpsi = math.radians(r[8] + (3.0 * r[9] + 2.0) * z[3])
+        out[D_X] = k * mx + dx if inl >= 2 else np.nan
+        out[D_PSI] = mpsi + dpsi if inl >= 2 else np.nan
+        out[D_POINTS] = pts
+        out[D_INLIERS] = inl
+        out[D_RMS] = rms
+        return
+    pa = _part(S, _S_POOLAT, 2 * npitch)
+    p0, n_pool = np.int64(pa[2 * ck]), np.int64(pa[2 * ck + 1])
+    if u[0] < p_fail + p_outlier and n_pool:
+        pool = _part(S, _S_POOLS, 5 * (p0 + n_pool))[5 * p0:].reshape((n_pool, 5))
+        n_near = 0
+        for i in range(n_pool):
+            if abs(pool[i, 0] - mx) <= 1.5:
+                n_near += 1
+        n_pick = n_near if n_near else n_pool
+        at = int(u[1] * n_pick)
+        at = at if at < n_pick - 1 else n_pick - 1
+        row = at
+        if n_near:                    # the at-th of the near ones
+            seen = -1
+            for i in range(n_pool):
+                if abs(pool[i, 0] - mx) <= 1.5:
+                    seen += 1
+                    if seen == at:
+                        row = i
+                        break
+        out[D_X] = k * mx + pool[row, 1]
+        out[D_PSI] = mpsi + pool[row, 2]
+        out[D_POINTS] = int(pool[row, 3])
+        out[D_INLIERS] = int(pool[row, 4])
+        out[D_RMS] = rms
+        return
+    # a good fix: the truth plus the cell's errors (a Gaussian copula, :func:`_good_fix_nb`)
+    Q = _part(S, _S_Q, nx * npsi * npitch * 6 * nq).reshape((nx, npsi, npitch, 6, nq))
+    dx, dpsi, f_inl, f_extra, e_lo, e_hi = _good_fix_nb(Q, levels, ci, cj, ck, r[10], z[0],
+                                                        z[1], u[6], u[7], u[8], u[9])
+    x, psi = k * mx + dx, mpsi + math.radians(dpsi)
+    fi = _above0(f_inl)
+    inl = round((fi if fi < 1.0 else 1.0) * mbeams)
+    extra = round(f_extra)
+    extra = extra if extra > 0 else 0
+    lo, seen_lo = _edge_nb(S, met[f_main, 4], np.int64(met[f_main, 6]), -1.0, z[4], u[2], e_lo,
+                           mx, mpsi)
+    hi, seen_hi = _edge_nb(S, met[f_main, 5], np.int64(met[f_main, 7]), 1.0, z[5], u[3], e_hi,
+                           mx, mpsi)
+    points_other = _second_nb(S, met, n_met, f_main, x, psi, k, u[4], z[6], z[7], u[5], out)
+    out[D_X] = x
+    out[D_PSI] = psi
+    out[D_POINTS] = inl + extra + points_other
+    out[D_INLIERS] = inl
+    out[D_RMS] = rms
+    if hi > lo:
+        out[D_LO], out[D_HI] = k * lo, k * hi
+    else:
+        out[D_LO], out[D_HI] = k * hi, k * lo
+    out[D_SEEN_LO] = seen_lo
+    out[D_SEEN_HI] = seen_hi
+
+
+@njit(cache=True, nogil=True)
+def capture_nb(S, pose, t, u, z, out):  # pragma: no cover - compiled
+    """One ping of :meth:`FixLevelSonar.render` from the head's ``pose`` (6,), NED m and rad,
+    at ``t`` s with its draws ``u`` (10), ``z`` (8), compiled from :func:`capture_tables`'
+    ``S``: the walls its beams meet (:func:`beam_walls_nb`), the wall ahead for the truth
+    and the wall faced, the detection (:func:`_detection_nb`) into ``out``
+    (:data:`DET_SIZE`). Returns 0, or -1 having written nothing the caller may use (a
+    beams' interval ending at a zero: the ping is Python's, :meth:`FixLevelSonar.render`)."""
+    p0, p1, psi_body = pose[0], pose[1], pose[5]
+    psi_h = psi_body + S[_S_YAW]
+    N, P, A, H, normal, F, normal_m = _walls_of(S)
+    met = np.empty((N.shape[0], MET_WIDTH))
+    n_met = beam_walls_nb(p0, p1, psi_h, _part(S, _S_BEARINGS, np.int64(S[_S_NB])), N, P, A, H,
+                          normal, S[_S_RMIN], S[_S_RMAX], met)
+    if n_met < 0:
+        return -1
+    w = _nearest_ahead_nb(F, normal_m, p0, p1, psi_body)
+    if w >= 0:
+        out[D_TRUTH] = 1.0
+        out[D_TX] = _face_distance_nb(F, w, p0, p1)
+        out[D_TPSI] = wrap_nb(psi_body - normal_m[w])
+    else:
+        out[D_TRUTH] = 0.0
+        out[D_TX] = np.nan
+        out[D_TPSI] = np.nan
+    _detection_nb(S, met, n_met, _facing_nb(F, normal_m, p0, p1, psi_h), pose[4], t, u, z, out)
+    return 0
+
+
+def detection_of(d: np.ndarray) -> SonarDetection:
+    """The :class:`core.messages.SonarDetection` of a detection's numbers (:data:`DET_SIZE`,
+    :func:`_detection_nb`'s layout): the object :meth:`FixLevelSonar.render` hands over,
+    field for field."""
+    v = d.tolist()
+    others = () if not v[D_OTHERS] else (DetectedLine(
+        x=v[D_OX], psi=v[D_OPSI], inliers=int(v[D_OINL]), angle=v[D_OANGLE],
+        corner=(v[D_OCX], v[D_OCY]), corner_s=v[D_OCS], corner_gap_m=v[D_OGAP]),)
+    return SonarDetection(t=v[D_T], x=v[D_X], psi=v[D_PSI], points=int(v[D_POINTS]),
+                          inliers=int(v[D_INLIERS]), rms_m=v[D_RMS], extent=(v[D_LO], v[D_HI]),
+                          end_seen=(v[D_SEEN_LO] != 0.0, v[D_SEEN_HI] != 0.0), others=others,
+                          truth=WallTruth(v[D_TX], v[D_TPSI]) if v[D_TRUTH] else None,
+                          sound_speed=v[D_SOUND])
+
+
+def detection_numbers(det: SonarDetection, out: np.ndarray) -> bool:
+    """A fix-level detection's numbers into ``out`` (:data:`DET_SIZE`), :func:`detection_of`'s
+    inverse; False (nothing written that counts) for one the layout cannot hold (more than
+    one further line, a source not the fix-level sonar's)."""
+    if type(det) is not SonarDetection or len(det.others) > 1 or det.source != "sim-fix":
+        return False
+    out[D_T:D_RMS + 1] = (det.t, det.x, det.psi, det.points, det.inliers, det.rms_m)
+    out[D_LO], out[D_HI] = det.extent
+    out[D_SEEN_LO], out[D_SEEN_HI] = (1.0 if det.end_seen[0] else 0.0), (1.0 if det.end_seen[1] else 0.0)
+    out[D_OTHERS] = len(det.others)
+    if det.others:
+        o = det.others[0]
+        out[D_OX:D_OGAP + 1] = (o.x, o.psi, o.inliers, o.angle, o.corner[0], o.corner[1],
+                                o.corner_s, o.corner_gap_m)
+    else:
+        out[D_OX:D_OGAP + 1] = math.nan
+    tr = det.truth
+    out[D_TRUTH:D_TPSI + 1] = (0.0, math.nan, math.nan) if tr is None else (1.0, tr.x, tr.psi)
+    out[D_SOUND] = det.sound_speed
+    return True
+
+
 class FixLevelSonar:
     """The sonar at fix fidelity: :meth:`render` gives a :class:`core.messages.SonarDetection`
     per ping (module docstring), as :class:`sim.sonar.SonarRenderer` gives a frame.
@@ -641,6 +1134,13 @@ class FixLevelSonar:
         self.min_range_m = float(min_range_m)
         self._r_max = cfg.range_start + cfg.n_bins * cfg.bin_m
         self._arrays: tuple | None = None   # (world, wall_arrays(world)) of the last ping
+        #: the pings' draws drawn ahead (:meth:`draw_ahead`): rows of :data:`DRAW_WIDTH`
+        #: (the ping's ``random(10)`` then ``standard_normal(8)``), the first ``_ahead_at``
+        #: taken
+        self._ahead = np.zeros((0, DRAW_WIDTH))
+        self._ahead_at = 0
+        #: (world, capture_tables(self, world)) of the last ask (:meth:`tables_for`)
+        self._tables: tuple = (None, None)
 
     @property
     def rate_hz(self) -> float:
@@ -650,8 +1150,52 @@ class FixLevelSonar:
     def latency_s(self) -> float:
         return self.config.latency_s
 
+    def draw_ahead(self, pings: int) -> np.ndarray:
+        """At least ``pings`` pings' draws drawn ahead and not yet taken, as rows
+        (:data:`DRAW_WIDTH`: the ping's ``random(10)`` then ``standard_normal(8)`` from the
+        sonar's stream, in the order :meth:`render` draws them, so a ping takes the same
+        numbers drawn ahead or at its time): the rows not taken, a view. The stretch's
+        compiled capture takes them (``sim.simulator.sim_tick_nb``) and :meth:`take_ahead`
+        marks them taken."""
+        left = self._ahead.shape[0] - self._ahead_at
+        if left < pings:
+            rng = self._rng
+            new = np.empty((self._ahead.shape[0] - self._ahead_at + max(pings - left, 8),
+                            DRAW_WIDTH))
+            new[:left] = self._ahead[self._ahead_at:]
+            for i in range(left, new.shape[0]):
+                new[i, :DRAW_U] = rng.random(DRAW_U)
+                new[i, DRAW_U:] = rng.standard_normal(DRAW_Z)
+            self._ahead, self._ahead_at = new, 0
+        return self._ahead[self._ahead_at:]
+
+    def take_ahead(self, n: int) -> None:
+        """The first ``n`` rows :meth:`draw_ahead` returned taken (pings rendered from them)."""
+        if not 0 <= n <= self._ahead.shape[0] - self._ahead_at:
+            raise ValueError(f"take_ahead: {n} of {self._ahead.shape[0] - self._ahead_at} rows")
+        self._ahead_at += int(n)
+
+    def _draws(self) -> tuple[np.ndarray, np.ndarray]:
+        """The next ping's draws (u (10), z (8)): the next row drawn ahead, else drawn now."""
+        at = self._ahead_at
+        if at < self._ahead.shape[0]:
+            self._ahead_at = at + 1
+            row = self._ahead[at]
+            return row[:DRAW_U], row[DRAW_U:]
+        rng = self._rng
+        return rng.random(DRAW_U), rng.standard_normal(DRAW_Z)
+
+    def tables_for(self, world: World) -> np.ndarray | None:
+        """:func:`capture_tables` of this sonar in ``world`` (made once a world), or None."""
+        if self._tables[0] is not world:
+            self._tables = (world, capture_tables(self, world))
+        return self._tables[1]
+
     def render(self, t: float, eta_sonar: np.ndarray, world: World) -> SonarDetection:
-        """One ping's detection from the head at ``eta_sonar`` (NED pose (6,), m and rad)."""
+        """One ping's detection from the head at ``eta_sonar`` (NED pose (6,), m and rad):
+        the walls met (:func:`beam_walls`), then the draws of :func:`_detection_nb` (the
+        stretch's compiled capture's, :func:`capture_nb`), or of the model's Python draws
+        where it has no compiled tables (:func:`capture_tables` None)."""
         eta = np.asarray(eta_sonar, float)
         # the head's position as two floats (what the world's look-ups and beam_walls read of
         # it, without indexing an array each time)
@@ -665,9 +1209,22 @@ class FixLevelSonar:
                          self._arrays[1])
         wall = world.nearest_wall_ahead(p, psi_body)
         truth = None if wall is None else WallTruth(wall.distance(p), wall.relative_yaw(psi_body))
-        rng, m, sound, t = self._rng, self.model, self.config.sound_speed, float(t)
-        u = rng.random(10)
-        z = rng.standard_normal(8)
+        m, sound, t = self.model, self.config.sound_speed, float(t)
+        u, z = self._draws()
+        S = self.tables_for(world)
+        if S is not None:             # the compiled draws (the stretch's capture's rule)
+            facing = world.facing_wall(p, psi_h)
+            rows = np.array([(b.index, b.x, b.psi, b.beams, b.s_lo, b.s_hi, b.end_lo, b.end_hi)
+                             for b in met], float).reshape(-1, MET_WIDTH)
+            fi = -1 if facing is None else next(i for i, w in enumerate(world.walls) if w is facing)
+            out = np.empty(DET_SIZE)
+            if truth is None:
+                out[D_TRUTH:D_TPSI + 1] = (0.0, math.nan, math.nan)
+            else:
+                out[D_TRUTH:D_TPSI + 1] = (1.0, truth.x, truth.psi)
+            _detection_nb(S, rows, rows.shape[0], fi, float(eta[4]), t, u, z, out)
+            return detection_of(out)
+        u, z = u.tolist(), z.tolist()   # (Python floats: the compiled draws' types)
         front = [b for b in met if abs(b.psi) < _FRONT]
         if not front:   # nothing but clutter in the fan: a failed search
             pts = max(0, round(m.meta.get("empty_points_mean", 0.0)
