@@ -259,7 +259,9 @@ _K_LEVER_END = _K_LEVER + 3
 #: of :meth:`Simulator.stretch_kit`), else a period that delivers one is refused
 #: (:data:`SIM_SONAR`: Python's, the ping a sample of the poll)
 _K_DELIVER = _K_WINCAP + 1
-_K_SNAP = _K_DELIVER + 1
+#: the pings the kit delivered since it was made (its ring's head moved on)
+_K_POPPED = _K_DELIVER + 1
+_K_SNAP = _K_POPPED + 1
 #: the fault windows a kit holds at most (more: the kit owes its captures, as at image fidelity)
 _WIN_MAX = 16
 #: the ring's row: a detection's numbers and its delivery time ms
@@ -611,6 +613,7 @@ def _fix_events_nb(sk, k, dt_ms, states, cap_ticks, caps, d_tick):  # pragma: no
         ctl[_K_NDET] = 1.0
         ctl[_K_DET_MS] = ctl[r + DET_SIZE]
         ctl[_K_DET_I] = d_tick
+        ctl[_K_POPPED] += 1.0
         ring0 = (ring0 + 1) % ring_cap
         n_ring -= 1
     else:
@@ -801,6 +804,10 @@ class Simulator:
         self._kit: tuple | None = None
         self._kit_ctl = np.zeros(0)
         self._kit_key: tuple = (0, 0, None, None, None, None, None)
+        #: what the last kit left of the fix-level sonar in its array (:meth:`_fix_kit_in`)
+        self._fix_left: list | None = None
+        #: the capture tables asked last: (sonar, world, scanner, tables)
+        self._cap_last: tuple = (None, None, None, None)
         self._state_view = self._model.x[0:12]
         self._state_view.flags.writeable = False
         self._after_ticks(self._model.k, self._model.x[0:12].reshape(1, 12))
@@ -1325,55 +1332,97 @@ class Simulator:
         """The fix-level sonar's capture tables for the world now
         (:meth:`sim.sonar.fixlevel.FixLevelSonar.tables_for`), or None: another sonar or
         none, a scanning one, a world or model the compiled render cannot take."""
+        last = self._cap_last
+        if last[0] is self.sonar and last[1] is self.world and last[2] is self.scanner:
+            return last[3]
         sonar = self.sonar
-        if type(sonar) is not FixLevelSonar or self.scanner is not None:
-            return None
-        return sonar.tables_for(self.world)
+        S = (sonar.tables_for(self.world) if type(sonar) is FixLevelSonar and self.scanner is None
+             else None)
+        self._cap_last = (sonar, self.world, self.scanner, S)
+        return S
 
     def _fix_kit_in(self, ctl: np.ndarray, span_ms: float, windows) -> None:
         """The fix-level sonar's state put into a new kit's own array (:data:`_K_FIX` ...):
         the lever arm, the pings' draws for ``span_ms`` of periods drawn ahead, the pings
         waiting for their delivery (their numbers and times), the fault windows; the kit
         captures only when all of it fits (else its captures are owed: image fidelity's
-        way)."""
+        way). What the last kit left there and nothing changed since (the same pings
+        waiting, the same draws not taken, the same windows and lever arm: ``_fix_left``)
+        is kept, not written again."""
         pending = self._pending
-        ring, ring_cap = int(ctl[_K_RING]), int(ctl[_K_RINGCAP])
-        wins = list(windows)
-        if len(pending) > ring_cap or len(wins) > int(ctl[_K_WINCAP]):
-            return
-        for j, (due, det) in enumerate(pending):
-            r = ring + j * _RING_W
-            if not detection_numbers(det, ctl[r:r + DET_SIZE]):
+        left = self._fix_left
+        sonar = self.sonar
+        if left is None or left[0] is not ctl:
+            left = self._fix_left = [ctl, None, None, -1, None, None]
+        # (left: the array, the pings' objects in the ring, the draws' array and the index
+        # of the kit's first row in it, the windows, the lever arm)
+        objs = left[1]
+        if objs is None or len(objs) != len(pending) or any(
+                o is not p[1] for o, p in zip(objs, pending)):
+            ring, ring_cap = int(ctl[_K_RING]), int(ctl[_K_RINGCAP])
+            if len(pending) > ring_cap:
                 return
-            ctl[r + DET_SIZE] = due
-        ctl[_K_RING0], ctl[_K_NRING] = 0.0, len(pending)
-        rows = self.sonar.draw_ahead(int(span_ms // self._sonar_period_ms) + 2)
-        nd = min(rows.shape[0], int(ctl[_K_NDRAWS_CAP]))
-        d = int(ctl[_K_DRAWS])
-        ctl[d:d + nd * DRAW_WIDTH] = rows[:nd].ravel()
-        ctl[_K_NDRAWS], ctl[_K_DRAWN] = nd, 0.0
-        w = int(ctl[_K_WIN])
-        for i, (t0, t1) in enumerate(wins):
-            ctl[w + 2 * i], ctl[w + 2 * i + 1] = float(t0), float(t1)
-        ctl[_K_NWIN] = len(wins)
-        ctl[_K_LEVER:_K_LEVER_END] = self.lever_arm
+            for j, (due, det) in enumerate(pending):
+                r = ring + j * _RING_W
+                if not detection_numbers(det, ctl[r:r + DET_SIZE]):
+                    left[1] = None
+                    return
+                ctl[r + DET_SIZE] = due
+            ctl[_K_RING0], ctl[_K_NRING] = 0.0, len(pending)
+            left[1] = [p[1] for p in pending]
+        need = int(span_ms // self._sonar_period_ms) + 2
+        drawn = int(ctl[_K_DRAWN])
+        if (left[2] is not sonar._ahead or left[3] + drawn != sonar._ahead_at
+                or int(ctl[_K_NDRAWS]) - drawn < min(need, int(ctl[_K_NDRAWS_CAP]))):
+            rows = sonar.draw_ahead(need)
+            nd = min(rows.shape[0], int(ctl[_K_NDRAWS_CAP]))
+            d = int(ctl[_K_DRAWS])
+            ctl[d:d + nd * DRAW_WIDTH] = rows[:nd].ravel()
+            ctl[_K_NDRAWS], ctl[_K_DRAWN] = nd, 0.0
+            left[2], left[3] = sonar._ahead, sonar._ahead_at
+        if windows is not left[4]:
+            wins = list(windows)
+            if len(wins) > int(ctl[_K_WINCAP]):
+                return
+            w = int(ctl[_K_WIN])
+            for i, (t0, t1) in enumerate(wins):
+                ctl[w + 2 * i], ctl[w + 2 * i + 1] = float(t0), float(t1)
+            ctl[_K_NWIN] = len(wins)
+            left[4] = windows
+        if self.lever_arm is not left[5]:
+            ctl[_K_LEVER:_K_LEVER_END] = self.lever_arm
+            left[5] = self.lever_arm
+        ctl[_K_POPPED] = 0.0
         ctl[_K_FIX] = 1.0
 
     def _fix_kit_out(self, ctl: np.ndarray) -> None:
         """A kit's fix-level sonar state back in the simulator's Python state as the
         per-period path leaves it: the draws its pings took taken, the next capture's time,
-        the pings waiting for their delivery (made the objects the render makes)."""
-        self.sonar.take_ahead(int(ctl[_K_DRAWN]))
-        ctl[_K_DRAWN] = 0.0
-        self._next_capture_ms = float(ctl[_K_CAP_MS])
-        ring, ring_cap, r0 = int(ctl[_K_RING]), int(ctl[_K_RINGCAP]), int(ctl[_K_RING0])
-        pending = self._pending
-        pending.clear()
-        for j in range(int(ctl[_K_NRING])):
-            r = ring + ((r0 + j) % ring_cap) * _RING_W
-            pending.append((int(ctl[r + DET_SIZE]), detection_of(ctl[r:r + DET_SIZE])))
-        ctl[_K_NRING] = 0.0
+        the pings waiting for their delivery (those the kit rendered made the objects the
+        render makes; those it was given kept). The ring and the draws stay in the kit's
+        array for the next kit (:meth:`_fix_kit_in`)."""
         ctl[_K_FIX] = 0.0
+        left = self._fix_left
+        sonar = self.sonar
+        drawn = int(ctl[_K_DRAWN])
+        sonar.take_ahead(drawn - (sonar._ahead_at - left[3]))   # (those not taken yet)
+        self._next_capture_ms = float(ctl[_K_CAP_MS])
+        popped, n_ring = int(ctl[_K_POPPED]), int(ctl[_K_NRING])
+        objs = left[1]
+        kept = objs[popped:] if popped < len(objs) else []
+        if popped == 0 and n_ring == len(objs):
+            return                            # (no ping delivered or captured)
+        ring, ring_cap, r0 = int(ctl[_K_RING]), int(ctl[_K_RINGCAP]), int(ctl[_K_RING0])
+        for j in range(len(kept), n_ring):    # the kit's own pings: their objects
+            r = ring + ((r0 + j) % ring_cap) * _RING_W
+            kept.append(detection_of(ctl[r:r + DET_SIZE]))
+        pending = self._pending
+        for _ in range(min(popped, len(pending))):
+            pending.popleft()
+        for j in range(len(pending), n_ring):
+            r = ring + ((r0 + j) % ring_cap) * _RING_W
+            pending.append((int(ctl[r + DET_SIZE]), kept[j]))
+        left[1] = kept
 
     def stretch_detection(self, sk: SimKit) -> SonarDetection | None:
         """The detection the kit's last period delivered (:func:`kit_detection_nb`) as the

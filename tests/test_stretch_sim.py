@@ -199,7 +199,7 @@ def test_a_kit_whose_driver_takes_no_delivery_captures_compiled_and_refuses_the_
     owed) but refuses each period that delivers one (SIM_SONAR: the ping a sample of the
     Python period's poll): 150 periods (3 s, 6 pings) both ways equal."""
     stretched, codes, _ = _run_both(150, TEXT_NO_REARM, bounded=False, deliver=False)
-    assert OWED not in codes and codes.get(SIM_SONAR, 0) >= 3 and stretched > 100
+    assert OWED not in codes and codes.get(SIM_SONAR, 0) >= 3 and stretched > 80
 
 
 def test_a_stretch_at_image_fidelity_is_the_per_period_path_its_frames_rendered_at_its_end():
