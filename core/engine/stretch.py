@@ -28,8 +28,10 @@ The sample rows (``rows[:m]``, float64 ``(>= m, 8)``): the layout of ``sim.senso
 (column 0 the kind: 0 DVL, 1 gyro, 2 attitude, 3 depth; column 1 the time, s; then the
 values as the samples carry them: DVL u, v, w (m/s), altitude (m), column 6 its bottom lock
 (1.0 valid); gyro r (rad/s, always valid); attitude phi, theta, psi (rad); depth z (m, the
-reading as its DepthSample has it); column 7 is not read). :func:`samples_of_rows` makes the
-sample objects of rows (the Python path's), :func:`rows_of_samples` the rows of samples.
+reading as its DepthSample has it); column 7 is not read); kind 4 (:data:`KIND_SONAR`) marks
+a sonar detection delivered in the tick (column 1 its capture time; nothing else read).
+:func:`samples_of_rows` makes the sample objects of rows (the Python path's; a marked
+detection the driver's object), :func:`rows_of_samples` the rows of samples.
 
 What breaks a stretch (the tick goes to Python at that stage, :data:`STAGES`):
 
@@ -46,7 +48,15 @@ What breaks a stretch (the tick goes to Python at that stage, :data:`STAGES`):
   ladder then runs the look or walks, in Python);
 - :data:`BREAK_LOOK` (the surge monitor's step run, or left to its update): news from it;
 - :data:`BREAK_LAW` (the law and the journal's tick run): an axis saturated (the
-  saturation alert's timer) or a thrust that is not finite (the alarm).
+  saturation alert's timer) or a thrust that is not finite (the alarm);
+- :data:`BREAK_FIX` (the law run, its thrust in ``tau_out`` and the kit, not yet sent): a
+  sonar detection delivered in the tick (a :data:`KIND_SONAR` row among its rows, or marked
+  by :func:`fix_due_nb`), which ``Engine.tick`` processes after its law and send:
+  ``Engine.stretch_fix(det, rows, m)`` processes it in Python on the kit's own arrays and,
+  when the outcome is quiet (the fix applied, no alert, no mode change, the calm's key
+  unchanged), the tick ends compiled (the next call on the same tick returns :data:`QUIET`
+  with its thrust and record) and the stretch goes on with its kit; else the tick is
+  finished in Python (as ``finish_tick``) and the kit dropped.
 
 What is checked once, when the kit is made (``Engine.stretch_kit``, None when any fails):
 the calm built and its key (``CALM_KEY``) the engine's (only events change it), its one tick
@@ -66,6 +76,12 @@ thrust through the link, and leaves the engine's objects made). At :data:`BREAK_
 driver that goes on with its stretch calls ``engine.stretch_health(rows, m)`` instead: the
 check alone; True (nothing found), and ``quiet_tick_nb`` on the same rows and time goes on
 with the tick, no object made; False, and the tick was finished in Python as finish_tick does.
+At :data:`BREAK_FIX` likewise ``engine.stretch_fix(det, rows, m)`` (``det`` the tick's
+detection, the object the per-tick path's poll hands over): True, and ``quiet_tick_nb`` on
+the same rows and time returns 0 with the thrust to send and the record; False, finished in
+Python. A tick that delivered a detection and breaks at another stage hands it on too:
+``finish_tick(code, rows, m, det)``, ``stretch_health(rows, m, det)`` (processed after the
+law, as the per-tick path does).
 
 Timing figures: the ``compute`` entries of a stretch's ticks are the stretch's wall time over
 its ticks (each tick the mean), its ``wall_period`` entries likewise (timing fields only).
@@ -88,20 +104,26 @@ from core.engine.machine import credible_of
 from core.fusion import (_AGE, _DR, _T, _CODE, _PSI, _R, _THETA, _PHI, _U, _V, _VAR_X,
                          _W, _X, _YDOT, _Z, DEPTH_FIRST, DEPTH_IN_GATE, depth_gate,
                          intake_attitude, intake_dvl, intake_gyro, propagate_state)
-from core.messages import AttitudeSample, DepthSample, DvlSample, GyroSample, slot_maker
+from core.messages import (AttitudeSample, DepthSample, DvlSample, GyroSample, SonarDetection,
+                           slot_maker)
 from core.tuning import segment_update
 
 #: the stage codes of :func:`quiet_tick_nb` (0: the tick done quiet)
-QUIET, BREAK_INTAKE, BREAK_PROPAGATE, BREAK_CALM, BREAK_LOOK, BREAK_LAW, BREAK_HEALTH = range(7)
+(QUIET, BREAK_INTAKE, BREAK_PROPAGATE, BREAK_CALM, BREAK_LOOK, BREAK_LAW, BREAK_HEALTH,
+ BREAK_FIX) = range(8)
 #: each code's stage, as ``Engine.finish_tick`` goes on from it
 STAGES = {BREAK_INTAKE: "intake (nothing done)", BREAK_PROPAGATE: "the estimate",
           BREAK_CALM: "the mode ladder", BREAK_LOOK: "the surge look's news",
           BREAK_LAW: "after the law (saturation, a non-finite thrust)",
-          BREAK_HEALTH: "the health check due (the estimate made)"}
+          BREAK_HEALTH: "the health check due (the estimate made)",
+          BREAK_FIX: "a sonar detection delivered (the law's thrust made, not yet sent)"}
 
 #: the sample rows' columns (sim.sensors' layout)
 ROW_COLUMNS = 8
 KIND_DVL, KIND_GYRO, KIND_ATT, KIND_DEPTH = 0.0, 1.0, 2.0, 3.0
+#: a row saying "a sonar detection delivered in this tick" (column 1 its capture time, s; the
+#: detection itself the driver's: :meth:`Stretch.stretch_fix`); not a sensor's row
+KIND_SONAR = 4.0
 
 # The kit's figures and state ``ke`` (float64): the calm's watches, the navigation devices'
 # last sample times, the health check's, the surge look's, the setpoint and period, the
@@ -125,7 +147,13 @@ KIND_DVL, KIND_GYRO, KIND_ATT, KIND_DEPTH = 0.0, 1.0, 2.0, 3.0
 K_HOLD, K_STANDOFF, K_HOLD_XD = K_LAW_TAU + 4, K_LAW_TAU + 5, K_LAW_TAU + 6
 #: K_NO_LOOK: 1.0, the calm has no tick look (the lost-wall FAILSAFE's hold: the law alone)
 K_NO_LOOK = K_HOLD_XD + 1
-K_SIZE = K_NO_LOOK + 1
+#: K_FIX_DUE: detections delivered in the next tick that its rows do not mark (a driver's
+#: :func:`fix_due_nb`; taken by the tick's intake); K_N_SONAR: the last intake's sonar
+#: detections (its KIND_SONAR rows and K_FIX_DUE), the tick's ``_tick_samples``' fifth
+K_FIX_DUE, K_N_SONAR = K_NO_LOOK + 1, K_NO_LOOK + 2
+K_SIZE = K_N_SONAR + 1
+#: K_RESUME's values: go on after the health check; after the fix (the tick's end)
+_RESUME_HEALTH, _RESUME_FIX = 1.0, 2.0
 #: the loop-period ring's length (``_Stats.period``'s: its last ``n`` ticks)
 PERIOD_RING = 500
 
@@ -149,9 +177,19 @@ def _prescan(rows: np.ndarray, m: int, st: np.ndarray, gate: float, rate: float)
             v = depth_gate(scratch, rows[j, 1], rows[j, 2], gate, rate)
             if v != DEPTH_IN_GATE and v != DEPTH_FIRST:
                 return False
-        elif kind != KIND_DVL and kind != KIND_GYRO and kind != KIND_ATT:
+        elif (kind != KIND_DVL and kind != KIND_GYRO and kind != KIND_ATT
+              and kind != KIND_SONAR):
             return False
     return True
+
+
+@njit(cache=True)
+def fix_due_nb(ek, n: int = 1) -> None:
+    """Mark ``n`` sonar detections delivered in the next :func:`quiet_tick_nb` call's tick
+    (a driver whose rows do not carry a :data:`KIND_SONAR` row for it): the tick then stops
+    at :data:`BREAK_FIX` after its law, as a marked row makes it."""
+    ke = ek[8]
+    ke[K_FIX_DUE] += n
 
 
 @njit(cache=True)
@@ -184,8 +222,13 @@ def quiet_tick_nb(ek, rows: np.ndarray, m: int, t: float, tau_out: np.ndarray,
         :data:`QUIET`, or the stage code the Python continues from (``Engine.finish_tick``).
     """
     st, ring, mbuf, mst, mk, work, law, seg, ke, last, per = ek
-    if ke[K_RESUME] != 0.0:   # (the tick goes on after its health check: Engine.finish_tick)
+    resume = ke[K_RESUME]
+    if resume != 0.0:   # (the tick goes on after its health check or its fix, in Python)
         ke[K_RESUME] = 0.0
+        if resume == _RESUME_FIX:   # (Engine.stretch_fix: the fix taken, quiet)
+            for i in range(4):
+                tau_out[i] = ke[K_LAW_TAU + i]
+            return _quiet_end(st, seg, ke, per, t, tau_out, rec_out)
         return _quiet_after_health(st, mbuf, mst, mk, work, law, seg, ke, per, t, tau_out,
                                    rec_out)
     gate, rate = ke[K_GATE], ke[K_RATE]
@@ -194,6 +237,8 @@ def quiet_tick_nb(ek, rows: np.ndarray, m: int, t: float, tau_out: np.ndarray,
     if not _prescan(rows, m, st, gate, rate):
         return BREAK_INTAKE
     n_dvl = n_gyro = n_att = n_depth = 0
+    n_sonar = ke[K_FIX_DUE]
+    ke[K_FIX_DUE] = 0.0
     call = ke[K_CALLS] + 1.0
     ke[K_CALLS] = call
     for j in range(m):
@@ -218,6 +263,8 @@ def quiet_tick_nb(ek, rows: np.ndarray, m: int, t: float, tau_out: np.ndarray,
             n_dvl += 1
             if valid:
                 ke[K_NAV_DVL] = ts
+        elif kind == KIND_SONAR:   # (its detection taken after the law: BREAK_FIX)
+            n_sonar += 1.0
         else:
             depth_gate(st, ts, rows[j, 2], gate, rate)   # (in the gate: the prescan's verdict)
             last[3, :] = rows[j, :]
@@ -225,6 +272,7 @@ def quiet_tick_nb(ek, rows: np.ndarray, m: int, t: float, tau_out: np.ndarray,
             n_depth += 1
             ke[K_NAV_DEPTH] = ts
     ke[K_N_DVL], ke[K_N_GYRO], ke[K_N_ATT], ke[K_N_DEPTH] = n_dvl, n_gyro, n_att, n_depth
+    ke[K_N_SONAR] = n_sonar
     # 2. the estimate (WallEstimator.propagate)
     if propagate_state(t, st, ring) != 0:
         return BREAK_PROPAGATE
@@ -291,15 +339,27 @@ def _quiet_after_health(st, mbuf, mst, mk, work, law, seg, ke, per, t, tau_out, 
         for i in range(4):
             ke[K_LAW_TAU + i] = tau_out[i]
         return BREAK_LAW
-    if hold:   # the journal's tick (TuningJournal.on_tick: the errors, the thrust sent)
-        segment_update(seg, t, e_x, math.degrees(e_psi), e_z, e_ydot, tau_out, False)
-    # 5. the tick's end: what it sent, its loop period, the journal's time (Engine.tick)
+    if ke[K_N_SONAR] != 0.0:   # 5. a detection delivered: its fix in Python (Engine.stretch_fix)
+        for i in range(4):
+            ke[K_LAW_TAU + i] = tau_out[i]
+        return BREAK_FIX
+    return _quiet_end(st, seg, ke, per, t, tau_out, rec_out)
+
+
+@njit(cache=True)
+def _quiet_end(st, seg, ke, per, t, tau_out, rec_out) -> int:
+    """:func:`quiet_tick_nb` after its law (and after a fix :meth:`Stretch.stretch_fix` took
+    quiet): the hold-off's journal tick, the tick's end (``tau_out`` its thrust)."""
+    if ke[K_HOLD] != 0.0:   # the journal's tick (TuningJournal.on_tick: the errors, the thrust sent)
+        segment_update(seg, t, ke[K_E_X], math.degrees(ke[K_E_PSI]), ke[K_E_Z], ke[K_E_YDOT],
+                       tau_out, False)
+    # 6. the tick's end: what it sent, its loop period, the journal's time (Engine.tick)
     k = int(ke[K_TICKS])
     per[k % PERIOD_RING] = t - ke[K_LAST_T]
     ke[K_LAST_T] = t
     ke[K_TAU0], ke[K_TAU1], ke[K_TAU2], ke[K_TAU3] = tau_out[0], tau_out[1], tau_out[2], tau_out[3]
     ke[K_TICKS] = k + 1
-    rec_out[0], rec_out[1], rec_out[2], rec_out[3] = x, psi, z, st[_YDOT]
+    rec_out[0], rec_out[1], rec_out[2], rec_out[3] = st[_X], st[_PSI], st[_Z], st[_YDOT]
     rec_out[4] = ke[K_YDOTD]
     rec_out[5], rec_out[6], rec_out[7], rec_out[8] = tau_out[0], tau_out[1], tau_out[2], tau_out[3]
     return QUIET
@@ -330,9 +390,21 @@ def sample_of_row(r: list) -> DvlSample | GyroSample | AttitudeSample | DepthSam
                      f"3 (depth)")
 
 
-def samples_of_rows(rows: np.ndarray, m: int) -> list:
-    """The sample objects of ``rows[:m]`` (what the link's ``poll`` returns for them)."""
-    return [sample_of_row(r) for r in rows[:m].tolist()]
+def samples_of_rows(rows: np.ndarray, m: int, frames=()) -> list:
+    """The sample objects of ``rows[:m]`` (what the link's ``poll`` returns for them), a
+    :data:`KIND_SONAR` row's the next of ``frames`` (the tick's delivered detections, in
+    order), those no row marks after them."""
+    frames = list(frames)
+    out = []
+    for r in rows[:m].tolist():
+        if r[0] == KIND_SONAR:
+            if not frames:
+                raise ValueError(f"sample row of kind {KIND_SONAR} (a sonar detection at "
+                                 f"{r[1]!r} s) without its detection")
+            out.append(frames.pop(0))
+        else:
+            out.append(sample_of_row(r))
+    return out + frames
 
 
 def rows_of_samples(samples, rows: np.ndarray | None = None) -> tuple[np.ndarray, int] | None:
@@ -381,6 +453,24 @@ def stretch_enabled(stretch: bool | None = None) -> bool:
     if stretch is not None:
         return bool(stretch)
     return os.environ.get(STRETCH_ENV, "1").strip() != "0"
+
+
+def _frames_of(det) -> tuple:
+    """A tick's delivered detections as a tuple: ``det`` None (none), one, or a sequence."""
+    if det is None:
+        return ()
+    return tuple(det) if isinstance(det, (tuple, list)) else (det,)
+
+
+def _delivered(ke: np.ndarray, det) -> tuple:
+    """:func:`_frames_of` ``det``, as many as the kit's intake counted (``K_N_SONAR``: its
+    :data:`KIND_SONAR` rows and :func:`fix_due_nb`'s marks); ValueError when not (a driver
+    that lost or invented one)."""
+    frames = _frames_of(det)
+    if len(frames) != ke[K_N_SONAR]:
+        raise ValueError(f"the tick delivered {int(ke[K_N_SONAR])} sonar detection(s), "
+                         f"{len(frames)} given")
+    return frames
 
 
 #: the resumed quiet tick's thrust and record in :meth:`Stretch.finish_tick` (read from the
@@ -602,7 +692,7 @@ class Stretch:
         t = ke[K_LAST_T]
         self.t = self._last_tick_t = t
         self._tick_samples = (int(ke[K_N_DVL]), int(ke[K_N_GYRO]), int(ke[K_N_ATT]),
-                              int(ke[K_N_DEPTH]), 0)
+                              int(ke[K_N_DEPTH]), int(ke[K_N_SONAR]))
         if fu._st[_T] == t:   # (the last propagate was the last completed tick's)
             self.estimate = fu._estimate()
         self.tau = kit[8][K_TAU0:K_TAU3 + 1].copy()
@@ -613,11 +703,13 @@ class Stretch:
         self.ydot_d_in_force = self._kit_law[1]
         self.tuning._seg.t_last = t
 
-    def finish_tick(self, code: int, rows: np.ndarray, m: int) -> np.ndarray:
+    def finish_tick(self, code: int, rows: np.ndarray, m: int, det=None) -> np.ndarray:
         """The tick :func:`quiet_tick_nb` broke with ``code`` (its stage, :data:`STAGES`)
         finished in Python from that stage, as ``Engine.tick`` does it (its samples made
-        from ``rows[:m]`` where the intake is still to do), its thrust sent through the link;
-        the stretch ended first (:meth:`end_stretch`) and the kit dropped. Returns tau (4,).
+        from ``rows[:m]`` where the intake is still to do; ``det``: the sonar detection the
+        tick delivered, or a sequence of them, None for none: processed after the law as the
+        per-tick path processes a polled one), its thrust sent through the link; the
+        stretch ended first (:meth:`end_stretch`) and the kit dropped. Returns tau (4,).
 
         The samples are made from the rows as they are, without the link's fault filter
         (``SimLink.advance`` passes its samples through ``faults.filter``): exact only because
@@ -628,6 +720,7 @@ class Stretch:
         if kit is None:
             raise RuntimeError("finish_tick: no stretch under way (stretch_kit made none)")
         ke = kit[8]
+        frames = _frames_of(det) if code == BREAK_INTAKE else _delivered(ke, det)
         t = float(ke[K_T])
         c0 = _perf_counter()
         link_problem = None
@@ -645,7 +738,7 @@ class Stretch:
                         self._link_error(f"send_tau failed: {exc}")
                     return self.tau
             self.end_stretch()   # (the tick's look or law may have run: go on from there)
-        return self._finish_from(code, rows, m, t, c0, link_problem)
+        return self._finish_from(code, rows, m, t, c0, link_problem, frames)
 
     def _health_break(self, t: float, ke: np.ndarray) -> str | None:
         """The health check of the tick at ``t`` that :func:`quiet_tick_nb` broke with
@@ -658,20 +751,22 @@ class Stretch:
         link_problem = self._link_problem(t)
         ke[K_HEALTH_T] = t
         if link_problem is None:
-            ke[K_RESUME] = 1.0
+            ke[K_RESUME] = _RESUME_HEALTH
         return link_problem
 
-    def stretch_health(self, rows: np.ndarray, m: int) -> bool:
+    def stretch_health(self, rows: np.ndarray, m: int, det=None) -> bool:
         """A driver's cheaper :meth:`finish_tick` of a tick :func:`quiet_tick_nb` broke with
         :data:`BREAK_HEALTH` (the link's health up to date with the stretch's rows, as for
         finish_tick): the health check run (:meth:`_health_break`) and, when it finds no
         link problem, True with nothing else done, no object made: the caller calls
         :func:`quiet_tick_nb` again on the same rows and time (the tick goes on compiled from
-        the calm, its code and thrust as any quiet tick's: 0 and the command to send, or a
+        the calm, its code and thrust as any quiet tick's: 0 and the command to send,
+        :data:`BREAK_FIX` for :meth:`stretch_fix` when the tick delivered a detection, or a
         later stage for :meth:`finish_tick`) and its stretch goes on. With a link problem the
         tick is finished in Python (the ladder walks on it, the thrust sent through the
-        link, the kit dropped, as :meth:`finish_tick` does it) and False. A stale device's
-        alert is raised either way (once)."""
+        link, its detection ``det`` processed as finish_tick's, the kit dropped, as
+        :meth:`finish_tick` does it) and False. A stale device's alert is raised either way
+        (once)."""
         kit = self._kit
         if kit is None:
             raise RuntimeError("stretch_health: no stretch under way (stretch_kit made none)")
@@ -682,37 +777,95 @@ class Stretch:
         if link_problem is None:
             return True
         self.end_stretch()
-        self._finish_from(BREAK_HEALTH, rows, m, t, c0, link_problem)
+        self._finish_from(BREAK_HEALTH, rows, m, t, c0, link_problem, _delivered(ke, det))
+        return False
+
+    def stretch_fix(self, det, rows: np.ndarray, m: int) -> bool:
+        """A driver's :meth:`finish_tick` of a tick :func:`quiet_tick_nb` broke with
+        :data:`BREAK_FIX` (a sonar detection delivered in it; its law's thrust made, in the
+        kit, not yet sent): the detection ``det`` (the :class:`core.messages.SonarDetection`
+        the per-tick path's poll hands over) processed in Python as ``Engine.tick`` processes
+        it after its law (``Engine._process_frame``: the mount's correction, the prediction
+        at its capture time, the detector's judge, the consistency monitor, the situation,
+        fusion's restart at the fix on the kit's own arrays, the counts and ``last_fix``).
+
+        True when the outcome is quiet: the fix applied (accepted and taken by the
+        estimator), no alert, no mode change, the calm the kit's with its key unchanged
+        (the fix path's findings: nothing ahead found anew), the kit's arrays the engine's
+        (no ring grown) and its inputs holding (``_kit_inputs_hold``); no other object made,
+        the kit kept: the caller calls :func:`quiet_tick_nb` again on the same tick (rows
+        and time: it returns :data:`QUIET` with the tick's thrust and record, the tick's end
+        done compiled) and its stretch goes on. Else False, the tick finished in Python as
+        :meth:`finish_tick` finishes it (the stretch's objects made, the thrust sent through
+        the link, the rest of the tick after its frame: the journal, the loop statistics),
+        the kit dropped. A detection with further lines (a wall across the way or a corner
+        the situation would read, which a turn may act on), a frame or more than one is not
+        tried: finished in Python at once (False).
+
+        Parameters
+        ----------
+        det : SonarDetection (or a sequence of the tick's detections)
+        rows : ndarray, shape (>= m, 8)
+            The tick's rows, as given to :func:`quiet_tick_nb`.
+        m : int
+
+        Returns
+        -------
+        bool
+        """
+        kit = self._kit
+        if kit is None:
+            raise RuntimeError("stretch_fix: no stretch under way (stretch_kit made none)")
+        ke = kit[8]
+        t = float(ke[K_T])
+        c0 = _perf_counter()
+        frames = _delivered(ke, det)
+        if len(frames) != 1 or type(frames[0]) is not SonarDetection or frames[0].others:
+            self.end_stretch()
+            self._finish_from(BREAK_FIX, rows, m, t, c0, None, frames)
+            return False
+        alerts, calm = self.alerts, self._kit_calm
+        n_alerts, last_alert = len(alerts), (alerts[-1] if alerts else None)
+        accepted, rejected = self.fixes_accepted, self.fixes_rejected
+        self.t = t   # (the tick's time: an alert's stamp)
+        self._process_frame(frames[0])
+        if (self.fixes_accepted == accepted + 1 and self.fixes_rejected == rejected
+                and len(alerts) == n_alerts and (alerts[-1] if alerts else None) is last_alert
+                and self._calm is calm and self.fusion._ring is kit[1]
+                and self._kit_inputs_hold(calm)):
+            ke[K_RESUME] = _RESUME_FIX
+            return True
+        self.end_stretch()   # (the fix processed: the rest of the tick after its frame)
+        self._finish_from(BREAK_FIX, rows, m, t, c0, None, ())
         return False
 
     def _finish_from(self, code: int, rows: np.ndarray, m: int, t: float, c0: float,
-                     link_problem: str | None) -> np.ndarray:
+                     link_problem: str | None, frames=()) -> np.ndarray:
         """:meth:`finish_tick` after the stretch's objects were made: the kit dropped, the
-        tick done in Python from its stage ``code``. Returns tau (4,)."""
+        tick done in Python from its stage ``code``, its sonar ``frames`` (the delivered
+        detections not yet processed) processed after its law. Returns tau (4,)."""
         kit = self._kit
         ke = kit[8]
         fu = self.fusion
         self._kit = None
         self._tick_clock(t)
+        if code == BREAK_INTAKE:
+            return self._tick_from(t, samples_of_rows(rows, m, frames), c0)
+        self._tick_samples = (int(ke[K_N_DVL]), int(ke[K_N_GYRO]), int(ke[K_N_ATT]),
+                              int(ke[K_N_DEPTH]), int(ke[K_N_SONAR]))
         if code == BREAK_HEALTH:   # a link problem: the ladder walks on it
-            self._tick_samples = (int(ke[K_N_DVL]), int(ke[K_N_GYRO]), int(ke[K_N_ATT]),
-                                  int(ke[K_N_DEPTH]), 0)
             est = self.estimate = fu._estimate()
             self._look = None
             self._ladder(t, est, link_problem)
-            return self._tick_after_ladder(t, est, (), (), c0)
-        if code == BREAK_INTAKE:
-            return self._tick_from(t, samples_of_rows(rows, m), c0)
-        self._tick_samples = (int(ke[K_N_DVL]), int(ke[K_N_GYRO]), int(ke[K_N_ATT]),
-                              int(ke[K_N_DEPTH]), 0)
+            return self._tick_after_ladder(t, est, frames, (), c0)
         est = fu.propagate(t) if code == BREAK_PROPAGATE else fu._estimate()
         self.estimate = est
         if code == BREAK_PROPAGATE:
-            return self._tick_after_intake(t, est, (), (), c0)
+            return self._tick_after_intake(t, est, frames, (), c0)
         if code == BREAK_CALM:   # (after the health check, if it was due: run above)
             self._look = None
             self._ladder(t, est, None)
-            return self._tick_after_ladder(t, est, (), (), c0)
+            return self._tick_after_ladder(t, est, frames, (), c0)
         # within the law's look (the calm held: the ladder left the look to the law or ran
         # it as its one tick look, the same monitor's step before the same law; the thrust
         # on: the kit's)
@@ -720,9 +873,11 @@ class Stretch:
         if code == BREAK_LOOK:
             look = self._surge_look(t, est)   # (the arguments the compiled step had)
             return self._tick_law(t, est, self._follow_news,
-                                  (int(ke[K_LOOK_CODE]), look, est), (), (), c0)
-        if code != BREAK_LAW:
+                                  (int(ke[K_LOOK_CODE]), look, est), frames, (), c0)
+        if code != BREAK_LAW and code != BREAK_FIX:
             raise ValueError(f"finish_tick: unknown stage code {code!r}")
+        # after the law (BREAK_LAW: saturated or not finite; BREAK_FIX: quiet, a detection
+        # delivered): its outputs made, the rest of the tick as Engine.tick's
         f = self.follower
         e_x, e_psi, e_z, e_ydot = ke[K_E_X:K_E_YDOT + 1].tolist()
         out = (np.array(ke[K_LAW_TAU:K_LAW_TAU + 4]), f._tau_raw, SATURATION_FLAGS[int(ke[K_FLAGS])],
@@ -730,7 +885,7 @@ class Stretch:
         hold = self._kit_law[3]   # (the hold-off: its own x_d, the journal's tick after it)
         return self._tick_law(t, est, self._follow_took,
                               (out, est, float(ke[K_HOLD_XD]) if hold else None,
-                               self._kit_law[2], None if hold else kit[7]), (),
+                               self._kit_law[2], None if hold else kit[7]), frames,
                               (), c0)
 
     def quiet_tick(self, rows: np.ndarray, m: int) -> bool:
