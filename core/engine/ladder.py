@@ -22,7 +22,7 @@ from core.modes import DISARMED, MODE_TABLE, TOO_NEAR, ModeTable, Transition
 from core.engine.config import (CORNER_DONE_DEG, FOREIGN_ARM_ALERT_S, FOREIGN_ARM_REASON, HEALTH_CHECK_S,
                                 TOO_NEAR_HYSTERESIS_M)
 from core.engine.machine import (ACTIONS, CALM_MARGIN_S, GUARDS, QUIET, STILL, TICK_LOOKS, Calm,
-                                 Situation, action, credible, guard, quiet, still)
+                                 Situation, action, calm_watches_hold, guard, quiet, still)
 
 
 #: the calm's key (:class:`core.engine.machine.Calm`): the inputs of the ladder's guards that
@@ -40,6 +40,11 @@ CALM_KEY = attrgetter("mode_state.mode", "mode_state.reason", "mode_state.operat
                       "mode_state.fix_since_arm", "mode_state.evasion", "mode_state.lost",
                       "mode_state.failsafe", "mode_state.ident", "link.armed", "_armed_t",
                       "_corner", "_candidate", "_end_ahead", "_clear_since", "config")
+
+
+#: the calm tick's deadline and watches, as Python (core.engine.machine.calm_watches_hold's
+#: own function; the engine's compiled quiet tick calls it compiled)
+_calm_watches_hold = calm_watches_hold.py_func
 
 
 class ModeLadder:
@@ -232,13 +237,16 @@ class ModeLadder:
             # then) does not hold: the tick walks
             try:
                 nav_t = self._nav_t
-                holds = (link_problem is None and t < calm.until and CALM_KEY(self) == calm.key
-                         and (calm.credible is None or credible(
-                             est, self.config.lost_wall_timeout_s) is calm.credible)
-                         and (calm.near_min == -math.inf
-                              or calm.near_min <= nearest_wall(est.x, est.var_x) <= calm.near_max)
-                         and (calm.nav_n < 0 or (len(nav_t) == calm.nav_n and t < max(
-                             min(nav_t.values()), calm.nav_from) + calm.nav_limit)))
+                nav_on = calm.nav_n >= 0
+                cw = calm.credible
+                holds = (link_problem is None and CALM_KEY(self) == calm.key
+                         and (not nav_on or len(nav_t) == calm.nav_n)
+                         and _calm_watches_hold(
+                             t, calm.until, -1.0 if cw is None else (1.0 if cw else 0.0),
+                             bool(est.valid), est.fix_age_s, self.config.lost_wall_timeout_s,
+                             calm.near_min, calm.near_max, est.x, est.var_x, nav_on,
+                             min(nav_t.values()) if nav_on else math.inf, calm.nav_from,
+                             calm.nav_limit))
             except (TypeError, ValueError):
                 holds = False
             if holds:

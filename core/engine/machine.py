@@ -23,6 +23,7 @@ from typing import TYPE_CHECKING, Any, Callable
 
 from numba import njit
 
+from core.control import nearest_wall
 from core.modes import DISARMED
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -228,6 +229,34 @@ def credible_of(valid: bool, fix_age_s: float, lost_wall_timeout_s: float) -> bo
 
 
 _credible_of = credible_of.py_func
+
+
+@njit(cache=True)
+def calm_watches_hold(t: float, until: float, credible_watch: float, valid: bool,
+                      fix_age_s: float, lost_wall_timeout_s: float, near_min: float,
+                      near_max: float, x: float, var_x: float, nav_on: bool, oldest: float,
+                      nav_from: float, nav_limit: float) -> bool:
+    """A calm tick's deadline and watches (:class:`Calm`) hold at ``t`` (s): ``t`` before
+    ``until``; a credible wall (:func:`credible_of` of the estimate's ``valid`` and
+    ``fix_age_s``) as watched (``credible_watch`` 1.0 / 0.0; -1.0: not watched); the standoff
+    rules' ``x - 2 sigma_x`` (:func:`core.control.nearest_wall` of ``x``, ``var_x``, m)
+    within ``[near_min, near_max]`` (``near_min`` -inf: not watched; NaN never within);
+    the navigation devices (``nav_on``) all younger than ``nav_limit``, their ``oldest``
+    sample time counted from ``nav_from`` at the earliest (s). The one rule of the ladder's
+    calm tick (``ModeLadder._ladder``, as Python: ``.py_func``) and the engine's compiled
+    quiet tick (core.engine.stretch); the key and the devices' count are the caller's."""
+    if not t < until:
+        return False
+    if credible_watch >= 0.0 and credible_of(valid, fix_age_s, lost_wall_timeout_s) != (
+            credible_watch != 0.0):
+        return False
+    if near_min != -math.inf:
+        near = nearest_wall(x, var_x)
+        if not (near_min <= near <= near_max):
+            return False
+    if nav_on and not t < max(oldest, nav_from) + nav_limit:
+        return False
+    return True
 
 
 def credible(est: "Estimate", lost_wall_timeout_s: float) -> bool:

@@ -96,11 +96,11 @@ import numpy as np
 from numba import njit
 
 from core.control import (SATURATION_FLAGS, control_tick, hold_off_distance,
-                          looked_control_tick, nearest_wall, thrust_sent)
+                          looked_control_tick, thrust_sent)
 from core.engine.config import DVL_FRESH_S, HEALTH_CHECK_S
 from core.engine.ladder import CALM_KEY
 from core.engine.laws import ControlLaws
-from core.engine.machine import credible_of
+from core.engine.machine import calm_watches_hold
 from core.fusion import (_AGE, _DR, _T, _CODE, _PSI, _R, _THETA, _PHI, _U, _V, _VAR_X,
                          _W, _X, _YDOT, _Z, DEPTH_FIRST, DEPTH_IN_GATE, depth_gate,
                          intake_attitude, intake_dvl, intake_gyro, propagate_state)
@@ -287,19 +287,12 @@ def _quiet_after_health(st, mbuf, mst, mk, work, law, seg, ke, per, t, tau_out, 
     """:func:`quiet_tick_nb` after its intake, estimate and health check: the calm's
     checks, the look and the law, the tick's end."""
     # the calm (ModeLadder._ladder): the deadline, the watches on their quiet side
-    if not t < ke[K_UNTIL]:
+    if not calm_watches_hold(t, ke[K_UNTIL], ke[K_CREDIBLE], st[_CODE] == 0.0, st[_AGE],
+                             ke[K_LOST_TIMEOUT], ke[K_NEAR_MIN], ke[K_NEAR_MAX], st[_X],
+                             st[_VAR_X], ke[K_NAV_ON] != 0.0,
+                             min(ke[K_NAV_DVL], ke[K_NAV_GYRO], ke[K_NAV_DEPTH]),
+                             ke[K_NAV_FROM], ke[K_NAV_LIMIT]):
         return BREAK_CALM
-    if ke[K_CREDIBLE] >= 0.0 and credible_of(st[_CODE] == 0.0, st[_AGE],
-                                             ke[K_LOST_TIMEOUT]) != (ke[K_CREDIBLE] != 0.0):
-        return BREAK_CALM
-    if ke[K_NEAR_MIN] != -math.inf:
-        near = nearest_wall(st[_X], st[_VAR_X])
-        if not (ke[K_NEAR_MIN] <= near <= ke[K_NEAR_MAX]):
-            return BREAK_CALM
-    if ke[K_NAV_ON] != 0.0:
-        oldest = min(ke[K_NAV_DVL], ke[K_NAV_GYRO], ke[K_NAV_DEPTH])
-        if not t < max(oldest, ke[K_NAV_FROM]) + ke[K_NAV_LIMIT]:
-            return BREAK_CALM
     # 4. the surge look (Evasion._surge_look: a fresh DVL velocity, finite inputs) and eqs.
     # 7-8 with the journal's tick (ControlLaws._follow -> core.control.looked_control_tick)
     looked = ke[K_NO_LOOK] == 0.0
@@ -575,26 +568,27 @@ class Stretch:
             arrays = self._kit_arrays = (np.zeros(K_SIZE), np.zeros((4, ROW_COLUMNS)),
                                          np.zeros(PERIOD_RING))
         ke = arrays[0]
-        ke[:] = 0.0
         kit = (fu._st, fu._ring, mon._buf, mon._st, mon._k, f._work, f._law_k()[4], ls[2], ke,
                arrays[1], arrays[2])
-        ke[K_UNTIL], ke[K_NEAR_MIN], ke[K_NEAR_MAX] = calm.until, calm.near_min, calm.near_max
-        ke[K_CREDIBLE] = -1.0 if calm.credible is None else (1.0 if calm.credible else 0.0)
-        ke[K_LOST_TIMEOUT] = self.config.lost_wall_timeout_s
-        ke[K_NAV_ON] = 1.0 if calm.nav_n >= 0 else 0.0
-        ke[K_NAV_FROM], ke[K_NAV_LIMIT] = calm.nav_from, calm.nav_limit
-        ke[K_NAV_DVL], ke[K_NAV_GYRO], ke[K_NAV_DEPTH] = (nav_t["dvl"], nav_t["gyro"],
-                                                          nav_t["depth"])
-        ke[K_HEALTH_T], ke[K_HEALTH_S], ke[K_DVL_FRESH] = self._health_t, HEALTH_CHECK_S, DVL_FRESH_S
-        ke[K_LEVER_X] = float(f.lever_arm[0])
-        ke[K_XD], ke[K_PSID], ke[K_YDOTD] = sp.x_d, sp.psi_d, law[0]
-        ke[K_ZD] = sp.z_d if law[4] is None else law[4]
-        ke[K_HOLD], ke[K_STANDOFF] = (1.0 if law[3] else 0.0), self.config.min_standoff_m
-        ke[K_NO_LOOK] = 0.0 if looks else 1.0
-        ke[K_DT], ke[K_THRUST_ON] = self.config.period_s, 1.0
-        ke[K_GATE], ke[K_RATE] = fu.depth_gate_m, fu.depth_rate_max_mps
-        ke[K_LAST_T] = self._last_tick_t
-        ke[K_TAU0:K_TAU3 + 1] = self.tau
+        # the kit's figures as a list, into its array at once (one conversion, not ~35)
+        v = [0.0] * K_SIZE
+        v[K_UNTIL], v[K_NEAR_MIN], v[K_NEAR_MAX] = calm.until, calm.near_min, calm.near_max
+        v[K_CREDIBLE] = -1.0 if calm.credible is None else (1.0 if calm.credible else 0.0)
+        v[K_LOST_TIMEOUT] = self.config.lost_wall_timeout_s
+        v[K_NAV_ON] = 1.0 if calm.nav_n >= 0 else 0.0
+        v[K_NAV_FROM], v[K_NAV_LIMIT] = calm.nav_from, calm.nav_limit
+        v[K_NAV_DVL], v[K_NAV_GYRO], v[K_NAV_DEPTH] = nav_t["dvl"], nav_t["gyro"], nav_t["depth"]
+        v[K_HEALTH_T], v[K_HEALTH_S], v[K_DVL_FRESH] = self._health_t, HEALTH_CHECK_S, DVL_FRESH_S
+        v[K_LEVER_X] = float(f.lever_arm[0])
+        v[K_XD], v[K_PSID], v[K_YDOTD] = sp.x_d, sp.psi_d, law[0]
+        v[K_ZD] = sp.z_d if law[4] is None else law[4]
+        v[K_HOLD], v[K_STANDOFF] = (1.0 if law[3] else 0.0), self.config.min_standoff_m
+        v[K_NO_LOOK] = 0.0 if looks else 1.0
+        v[K_DT], v[K_THRUST_ON] = self.config.period_s, 1.0
+        v[K_GATE], v[K_RATE] = fu.depth_gate_m, fu.depth_rate_max_mps
+        v[K_LAST_T] = self._last_tick_t
+        v[K_TAU0:K_TAU3 + 1] = self.tau.tolist()
+        ke[:] = v
         self._kit, self._kit_c0, self._kit_calm, self._kit_law = kit, _perf_counter(), calm, law
         self._kit_seen, self._kit_synced = 0.0, 0
         return kit
