@@ -642,9 +642,21 @@ def _with_scan(cfg: Any, values: dict) -> Any:
     return dataclasses.replace(cfg, scan=scan_settings(values, cfg.scan))
 
 
+def alternatives_as_compared(detector: Any, recorded: bool) -> None:
+    """Run the ``detector``'s alternative fits (``compare_fits``: ``WallFix.alternatives``,
+    the console's overlay) only where the replay's fixes need them to stay the recorded
+    engine's: never while RANSAC drives the fix (its draws are then the driving fit's, and
+    least squares and the Hough transform draw nothing and change nothing a replay
+    compares: x, psi, accepted, reason, inliers, nor any later fix); as the recorded
+    engine ran them (``recorded``) while another fit drives, so that RANSAC, run then as an
+    alternative, draws from its generator as the recorded one did and a later switch back
+    to it starts from the same state."""
+    detector.compare_fits = recorded and detector.config.fit != "ransac"
+
+
 def replay(inputs: Inputs, overrides: dict | None = None,
            progress: Callable[[int, int], None] | None = None, jobs: int | None = None,
-           quiet: bool | None = None) -> dict:
+           quiet: bool | None = None, alternatives: bool | None = None) -> dict:
     """Run the engine on ``inputs`` with ``overrides``; the report (module docstring).
     ``progress(ticks, frames_missing)`` every :data:`PROGRESS_EVERY` ticks and at the end:
     the ticks replayed so far, and the sonar frames among them the recording lacks (dropped,
@@ -655,7 +667,10 @@ def replay(inputs: Inputs, overrides: dict | None = None,
     ``SONARSERVO_STRETCH=0``, :func:`quiet_enabled`): the runs of ticks whose samples rows
     carry go through the engine's compiled quiet tick (:func:`_run`; the same report either
     way; ``quiet_ticks`` counts the ticks done compiled all through,
-    ``quiet_after_health_check`` those done compiled after their health check in Python)."""
+    ``quiet_after_health_check`` those done compiled after their health check in Python).
+    ``alternatives`` (default False): True runs the alternative fits as the recorded engine
+    did; False only where the fixes need them (:func:`alternatives_as_compared`; the same
+    report either way: the replay's fix records keep no alternatives)."""
     from core.engine import Engine
     overrides = dict(overrides or {})
     scan_over = {k: overrides.pop(k) for k in [k for k in overrides if k.startswith(SCAN_PREFIX)]}
@@ -683,6 +698,12 @@ def replay(inputs: Inputs, overrides: dict | None = None,
         if not ack.get("ok"):
             raise ReplayError(f"--set: {ack.get('error')}")
     tmp = tempfile.TemporaryDirectory(prefix="sonarservo-replay-")
+    # the alternative fits are display only and not compared: not run while RANSAC drives
+    compare_fits = eng.detector.compare_fits   # (the recorded engine's)
+    if not alternatives:
+        alternatives_as_compared(eng.detector, compare_fits)
+    else:
+        compare_fits = None   # (run as recorded, never changed)
 
     def apply(events: list) -> None:
         for kind, v in events:
@@ -701,6 +722,8 @@ def replay(inputs: Inputs, overrides: dict | None = None,
             if isinstance(cmd, dict) and cmd.get("op") == "save_defaults":
                 cmd = {**cmd, "path": str(Path(tmp.name) / "defaults.toml")}
             eng.command(cmd)
+            if compare_fits is not None:   # (a command may have set the fit)
+                alternatives_as_compared(eng.detector, compare_fits)
 
     # the engine's compiled kernels loaded before the replay is timed (start-up, not the
     # replay: as a real-time loop and `sonarservo run` load them before their first tick)

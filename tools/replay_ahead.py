@@ -186,6 +186,7 @@ class DetectionAhead:
     def __init__(self) -> None:
         self.taken = 0
         self._ready = False
+        self._late = False   # a wait for the child ran out, and it has not caught up since
         self._gen = 0
         self._next = 0      # the next frame the child sends in this generation
         self._got: dict[int, Any] = {}
@@ -261,6 +262,7 @@ class DetectionAhead:
         """A replay begins, ``detector`` (the replayed engine's) in the state it starts in,
         its frames corrected by ``mount``: the child told to work them out."""
         self.taken = 0
+        self._late = False
         self._cfg, self._compare = detector.config, detector.compare_fits
         self._gen += 1
         self._next, self._got = 0, {}
@@ -296,10 +298,18 @@ class DetectionAhead:
 
     def _receive(self, k: int) -> None:
         """Take in what the child has sent, up to frame ``k`` (waiting up to :data:`WAIT_S`
-        when the child is on ``k`` itself, :data:`WAIT_BEHIND_S` when it is behind)."""
+        when the child is on ``k`` itself, :data:`WAIT_BEHIND_S` when it is behind). Once a
+        wait has run out (the child had no core, or is slower than the replay), no frame is
+        waited for until the child has one ready unwaited: a child that cannot keep up costs
+        the replay one wait, not one a frame."""
+        if self._next > k:
+            self._late = False   # ahead again
         while self._next <= k and self._conn is not None:
-            wait = 0.0 if not self._ready else WAIT_S if self._next == k else WAIT_BEHIND_S
+            wait = (0.0 if not self._ready or self._late else WAIT_S if self._next == k
+                    else WAIT_BEHIND_S)
             if not self._pull(wait):
+                if wait > 0.0:
+                    self._late = True
                 return
 
     def _pull(self, wait: float) -> bool:
