@@ -58,7 +58,7 @@ import numpy as np
 from numba import njit
 
 from core.clock import warm_engine
-from core.engine.stretch import quiet_tick_nb, stretch_enabled
+from core.engine.stretch import BREAK_HEALTH, quiet_tick_nb, stretch_enabled
 from core.jsonable import jsonable
 from core.messages import AttitudeSample, DepthSample, DvlSample, GyroSample
 from core.recording import codec
@@ -442,10 +442,12 @@ def _run(eng: Any, link: ReplayLink, col: _Collect, inputs: Inputs, apply: Calla
     commands and health before it, its link time, armed state and samples, the tick, and
     what came after it. ``quiet``: the runs of ticks the engine's quiet tick may take
     (:class:`QuietRuns`), each run from the engine's kit (``Engine.stretch_kit``) in one
-    compiled call (:func:`quiet_ticks_nb`) as far as it goes quiet; a tick it breaks on
-    finished by ``Engine.finish_tick`` (which records it when Python finishes it; when the tick
-    goes on compiled after its health check, it is recorded here from the engine as it left
-    it), the run's end made into
+    compiled call (:func:`quiet_ticks_nb`) as far as it goes quiet; a tick it breaks on at
+    the 4 Hz link-health check has the check alone in Python (``Engine.stretch_health``,
+    against the kit's live arrays) and, when it finds nothing, goes on compiled in the same
+    run with the same kit (recorded as the quiet ticks are; a link problem: the tick finished
+    in Python, which records it); a tick it breaks on at another stage finished by
+    ``Engine.finish_tick`` (which records it), the run's end made into
     the engine's objects (``Engine.end_stretch``) before anything else reads them. Returns
     the ticks done quiet, those done compiled after a health check in Python, and the wall
     time (s) of the first kit and the compiled run's first call, which load the engine's
@@ -466,6 +468,7 @@ def _run(eng: Any, link: ReplayLink, col: _Collect, inputs: Inputs, apply: Calla
     if quiet is not None:
         ends, spans, ts, recs = quiet.ends, quiet.spans, quiet.ts, quiet.recs
         rows, tau, kit_of = inputs.rows, np.empty(4), eng.stretch_kit
+        stretch_health = eng.stretch_health
     done = resumed = i = 0
     warm_s = -1.0
     if progress is not None:   # the frames the recording lacks, up to each tick
@@ -488,13 +491,30 @@ def _run(eng: Any, link: ReplayLink, col: _Collect, inputs: Inputs, apply: Calla
                 if warm_s < 0.0:   # the first kit loads the engine's compiled quiet tick and
                     load_quiet_runs(kit)   # the compiled run (start-up: not the replay's)
                     warm_s = time.perf_counter() - w0
-                k, code = quiet_ticks_nb(kit, rows, spans, ts, i, ends[i], tau, recs)
-                if k:
-                    col.write_quiet(ts[i:i + k], recs[i:i + k], eng.mode)
-                    done += k
-                    i += k
-                    link.t = ticks[i - 1].t
-                if code:   # the tick it broke on, finished by Python (which records it)
+                checked = False   # the next tick had its health check in Python just now
+                while True:
+                    k, code = quiet_ticks_nb(kit, rows, spans, ts, i, ends[i], tau, recs)
+                    if k:
+                        col.write_quiet(ts[i:i + k], recs[i:i + k], eng.mode)
+                        done += k - checked
+                        resumed += checked
+                        i += k
+                        link.t = ticks[i - 1].t
+                    checked = False
+                    if code != BREAK_HEALTH:
+                        break
+                    # the link's health check in Python, against the kit's live arrays
+                    # (Engine.stretch_health); nothing found: the tick goes on compiled, the
+                    # run again from it with its kit (no end of it, no new kit)
+                    link.t = ticks[i].t
+                    a, b = spans[i, 0], spans[i, 1]
+                    if not stretch_health(rows[a:b], b - a):
+                        break   # a link problem: the tick finished in Python (it records it)
+                    checked = True
+                if code == BREAK_HEALTH:   # (finished by stretch_health)
+                    tk = ticks[i]
+                    i += 1
+                elif code:   # the tick it broke on, finished by Python (which records it)
                     tk = ticks[i]
                     link.t = tk.t
                     n_rec = col.n_ticks

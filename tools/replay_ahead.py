@@ -26,7 +26,9 @@ What runs where (``sonarservo replay --jobs 2``, the default on a machine with t
   core), a setting changed by a recorded command, a frame it could not work out, the child
   gone: the frame is detected in the engine's process as before, so the replay's fixes
   are the same bits either way, and the engine's process waits on the child at most
-  :data:`WAIT_S` a frame.
+  :data:`WAIT_S` a frame, and for no frame once a wait has run out until the child is ahead
+  again. The child runs at the lowest priority (``nice`` 19): on a free core as fast, on a
+  machine with none it no longer takes half of the replay's own share.
 
 With one core (``--jobs 1``, or a machine without ``os.fork``) nothing is forked and every
 frame is detected in the engine's process.
@@ -208,6 +210,10 @@ class DetectionAhead:
             try:
                 ours.close()
                 results.close()
+                # the lowest priority: with a core free it runs as fast; on a machine with
+                # none (the scheduler shares one among the replay's processes) it takes
+                # what the replay leaves, not half the replay's share
+                os.nice(19)
                 _child(theirs, out)
             except BaseException:   # noqa: BLE001 - EOF or a broken pipe: the replay is over
                 code = 1
