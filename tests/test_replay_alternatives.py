@@ -4,7 +4,8 @@ The alternative fits (least squares and the Hough transform beside RANSAC: ``Wal
 alternatives``, the console's overlay) change nothing a replay compares. While RANSAC drives
 the fix the replay does not run them; while another fit drives, RANSAC runs as an alternative
 as it did in the recorded engine, so that its draws and a later switch back to it are the
-recorded engine's.
+recorded engine's. Also: a detection child that cannot keep up costs the replay one wait, and
+a faulted recording made either way (the run in stretches or per tick) replays exactly.
 """
 from __future__ import annotations
 
@@ -131,3 +132,33 @@ def test_a_second_process_that_cannot_keep_up_costs_the_replay_one_wait_not_one_
     finally:
         os.kill(inp.ahead._pid, signal.SIGCONT)
         inp.ahead.close()
+
+
+#: paper-waves with the DVL's bottom lock lost 3-4.5 s and a clutter storm in the sonar 5-6 s
+FAULTED = """
+[[faults]]
+kind = "dvl_lock_loss"
+start_s = 3.0
+duration_s = 1.5
+
+[[faults]]
+kind = "clutter_storm"
+start_s = 5.0
+duration_s = 1.0
+"""
+
+
+@pytest.mark.parametrize("stretch", [True, False], ids=["run-in-stretches", "run-per-tick"])
+def test_a_faulted_recording_made_either_way_replays_exactly_through_the_quiet_tick_or_not(
+        tmp_path, stretch):
+    from sim.scenario import BUILTINS, parse_scenario
+    sc = parse_scenario(BUILTINS["paper-waves"] + FAULTED, "paper-waves-faulted", "test")
+    path = tmp_path / "faulted.mcap"
+    run_scenario(sc, 1, 6.5, record=str(path), keep_series=False, stretch=stretch)
+    inp = load_inputs(path)
+    invalid_dvl = [s for tk in inp.ticks for s in tk.samples
+                   if type(s).__name__ == "DvlSample" and s.valid is False]
+    assert invalid_dvl and all(3.0 <= s.t < 4.6 for s in invalid_dvl)
+    quiet, per_tick = replay(inp, jobs=1), replay(inp, jobs=1, quiet=False)
+    assert quiet["exact"] and quiet["quiet_ticks"] > 0 and per_tick["quiet_ticks"] == 0
+    _same(quiet, per_tick)
