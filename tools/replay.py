@@ -58,7 +58,7 @@ import numpy as np
 from numba import njit
 
 from core.clock import warm_engine
-from core.engine.stretch import quiet_tick_nb, stretch_enabled
+from core.engine.stretch import BREAK_HEALTH, quiet_tick_nb, stretch_enabled
 from core.jsonable import jsonable
 from core.messages import AttitudeSample, DepthSample, DvlSample, GyroSample
 from core.recording import codec
@@ -442,10 +442,12 @@ def _run(eng: Any, link: ReplayLink, col: _Collect, inputs: Inputs, apply: Calla
     commands and health before it, its link time, armed state and samples, the tick, and
     what came after it. ``quiet``: the runs of ticks the engine's quiet tick may take
     (:class:`QuietRuns`), each run from the engine's kit (``Engine.stretch_kit``) in one
-    compiled call (:func:`quiet_ticks_nb`) as far as it goes quiet; a tick it breaks on
-    finished by ``Engine.finish_tick`` (which records it when Python finishes it; when the tick
-    goes on compiled after its health check, it is recorded here from the engine as it left
-    it), the run's end made into
+    compiled call (:func:`quiet_ticks_nb`) as far as it goes quiet; a tick it breaks on at
+    the 4 Hz link-health check has the check alone in Python (``Engine.stretch_health``,
+    against the kit's live arrays) and, when it finds nothing, goes on compiled in the same
+    run with the same kit (recorded as the quiet ticks are; a link problem: the tick finished
+    in Python, which records it); a tick it breaks on at another stage finished by
+    ``Engine.finish_tick`` (which records it), the run's end made into
     the engine's objects (``Engine.end_stretch``) before anything else reads them. Returns
     the ticks done quiet, those done compiled after a health check in Python, and the wall
     time (s) of the first kit and the compiled run's first call, which load the engine's
@@ -466,6 +468,7 @@ def _run(eng: Any, link: ReplayLink, col: _Collect, inputs: Inputs, apply: Calla
     if quiet is not None:
         ends, spans, ts, recs = quiet.ends, quiet.spans, quiet.ts, quiet.recs
         rows, tau, kit_of = inputs.rows, np.empty(4), eng.stretch_kit
+        stretch_health = eng.stretch_health
     done = resumed = i = 0
     warm_s = -1.0
     if progress is not None:   # the frames the recording lacks, up to each tick
@@ -488,13 +491,30 @@ def _run(eng: Any, link: ReplayLink, col: _Collect, inputs: Inputs, apply: Calla
                 if warm_s < 0.0:   # the first kit loads the engine's compiled quiet tick and
                     load_quiet_runs(kit)   # the compiled run (start-up: not the replay's)
                     warm_s = time.perf_counter() - w0
-                k, code = quiet_ticks_nb(kit, rows, spans, ts, i, ends[i], tau, recs)
-                if k:
-                    col.write_quiet(ts[i:i + k], recs[i:i + k], eng.mode)
-                    done += k
-                    i += k
-                    link.t = ticks[i - 1].t
-                if code:   # the tick it broke on, finished by Python (which records it)
+                checked = False   # the next tick had its health check in Python just now
+                while True:
+                    k, code = quiet_ticks_nb(kit, rows, spans, ts, i, ends[i], tau, recs)
+                    if k:
+                        col.write_quiet(ts[i:i + k], recs[i:i + k], eng.mode)
+                        done += k - checked
+                        resumed += checked
+                        i += k
+                        link.t = ticks[i - 1].t
+                    checked = False
+                    if code != BREAK_HEALTH:
+                        break
+                    # the link's health check in Python, against the kit's live arrays
+                    # (Engine.stretch_health); nothing found: the tick goes on compiled, the
+                    # run again from it with its kit (no end of it, no new kit)
+                    link.t = ticks[i].t
+                    a, b = spans[i, 0], spans[i, 1]
+                    if not stretch_health(rows[a:b], b - a):
+                        break   # a link problem: the tick finished in Python (it records it)
+                    checked = True
+                if code == BREAK_HEALTH:   # (finished by stretch_health)
+                    tk = ticks[i]
+                    i += 1
+                elif code:   # the tick it broke on, finished by Python (which records it)
                     tk = ticks[i]
                     link.t = tk.t
                     n_rec = col.n_ticks
@@ -642,9 +662,21 @@ def _with_scan(cfg: Any, values: dict) -> Any:
     return dataclasses.replace(cfg, scan=scan_settings(values, cfg.scan))
 
 
+def alternatives_as_compared(detector: Any, recorded: bool) -> None:
+    """Run the ``detector``'s alternative fits (``compare_fits``: ``WallFix.alternatives``,
+    the console's overlay) only where the replay's fixes need them to stay the recorded
+    engine's: never while RANSAC drives the fix (its draws are then the driving fit's, and
+    least squares and the Hough transform draw nothing and change nothing a replay
+    compares: x, psi, accepted, reason, inliers, nor any later fix); as the recorded
+    engine ran them (``recorded``) while another fit drives, so that RANSAC, run then as an
+    alternative, draws from its generator as the recorded one did and a later switch back
+    to it starts from the same state."""
+    detector.compare_fits = recorded and detector.config.fit != "ransac"
+
+
 def replay(inputs: Inputs, overrides: dict | None = None,
            progress: Callable[[int, int], None] | None = None, jobs: int | None = None,
-           quiet: bool | None = None) -> dict:
+           quiet: bool | None = None, alternatives: bool | None = None) -> dict:
     """Run the engine on ``inputs`` with ``overrides``; the report (module docstring).
     ``progress(ticks, frames_missing)`` every :data:`PROGRESS_EVERY` ticks and at the end:
     the ticks replayed so far, and the sonar frames among them the recording lacks (dropped,
@@ -655,7 +687,10 @@ def replay(inputs: Inputs, overrides: dict | None = None,
     ``SONARSERVO_STRETCH=0``, :func:`quiet_enabled`): the runs of ticks whose samples rows
     carry go through the engine's compiled quiet tick (:func:`_run`; the same report either
     way; ``quiet_ticks`` counts the ticks done compiled all through,
-    ``quiet_after_health_check`` those done compiled after their health check in Python)."""
+    ``quiet_after_health_check`` those done compiled after their health check in Python).
+    ``alternatives`` (default False): True runs the alternative fits as the recorded engine
+    did; False only where the fixes need them (:func:`alternatives_as_compared`; the same
+    report either way: the replay's fix records keep no alternatives)."""
     from core.engine import Engine
     overrides = dict(overrides or {})
     scan_over = {k: overrides.pop(k) for k in [k for k in overrides if k.startswith(SCAN_PREFIX)]}
@@ -683,6 +718,12 @@ def replay(inputs: Inputs, overrides: dict | None = None,
         if not ack.get("ok"):
             raise ReplayError(f"--set: {ack.get('error')}")
     tmp = tempfile.TemporaryDirectory(prefix="sonarservo-replay-")
+    # the alternative fits are display only and not compared: not run while RANSAC drives
+    compare_fits = eng.detector.compare_fits   # (the recorded engine's)
+    if not alternatives:
+        alternatives_as_compared(eng.detector, compare_fits)
+    else:
+        compare_fits = None   # (run as recorded, never changed)
 
     def apply(events: list) -> None:
         for kind, v in events:
@@ -701,6 +742,8 @@ def replay(inputs: Inputs, overrides: dict | None = None,
             if isinstance(cmd, dict) and cmd.get("op") == "save_defaults":
                 cmd = {**cmd, "path": str(Path(tmp.name) / "defaults.toml")}
             eng.command(cmd)
+            if compare_fits is not None:   # (a command may have set the fit)
+                alternatives_as_compared(eng.detector, compare_fits)
 
     # the engine's compiled kernels loaded before the replay is timed (start-up, not the
     # replay: as a real-time loop and `sonarservo run` load them before their first tick)

@@ -26,7 +26,9 @@ What runs where (``sonarservo replay --jobs 2``, the default on a machine with t
   core), a setting changed by a recorded command, a frame it could not work out, the child
   gone: the frame is detected in the engine's process as before, so the replay's fixes
   are the same bits either way, and the engine's process waits on the child at most
-  :data:`WAIT_S` a frame.
+  :data:`WAIT_S` a frame, and for no frame once a wait has run out until the child is ahead
+  again. The child runs at the lowest priority (``nice`` 19): on a free core as fast, on a
+  machine with none it no longer takes half of the replay's own share.
 
 With one core (``--jobs 1``, or a machine without ``os.fork``) nothing is forked and every
 frame is detected in the engine's process.
@@ -186,6 +188,7 @@ class DetectionAhead:
     def __init__(self) -> None:
         self.taken = 0
         self._ready = False
+        self._late = False   # a wait for the child ran out, and it has not caught up since
         self._gen = 0
         self._next = 0      # the next frame the child sends in this generation
         self._got: dict[int, Any] = {}
@@ -207,6 +210,10 @@ class DetectionAhead:
             try:
                 ours.close()
                 results.close()
+                # the lowest priority: with a core free it runs as fast; on a machine with
+                # none (the scheduler shares one among the replay's processes) it takes
+                # what the replay leaves, not half the replay's share
+                os.nice(19)
                 _child(theirs, out)
             except BaseException:   # noqa: BLE001 - EOF or a broken pipe: the replay is over
                 code = 1
@@ -261,6 +268,7 @@ class DetectionAhead:
         """A replay begins, ``detector`` (the replayed engine's) in the state it starts in,
         its frames corrected by ``mount``: the child told to work them out."""
         self.taken = 0
+        self._late = False
         self._cfg, self._compare = detector.config, detector.compare_fits
         self._gen += 1
         self._next, self._got = 0, {}
@@ -296,10 +304,18 @@ class DetectionAhead:
 
     def _receive(self, k: int) -> None:
         """Take in what the child has sent, up to frame ``k`` (waiting up to :data:`WAIT_S`
-        when the child is on ``k`` itself, :data:`WAIT_BEHIND_S` when it is behind)."""
+        when the child is on ``k`` itself, :data:`WAIT_BEHIND_S` when it is behind). Once a
+        wait has run out (the child had no core, or is slower than the replay), no frame is
+        waited for until the child has one ready unwaited: a child that cannot keep up costs
+        the replay one wait, not one a frame."""
+        if self._next > k:
+            self._late = False   # ahead again
         while self._next <= k and self._conn is not None:
-            wait = 0.0 if not self._ready else WAIT_S if self._next == k else WAIT_BEHIND_S
+            wait = (0.0 if not self._ready or self._late else WAIT_S if self._next == k
+                    else WAIT_BEHIND_S)
             if not self._pull(wait):
+                if wait > 0.0:
+                    self._late = True
                 return
 
     def _pull(self, wait: float) -> bool:
