@@ -60,7 +60,13 @@ PARTS = (("engine tick", ("core/engine/__init__.py", "tick")),
          ("  sensors", ("sim/sensors.py", ("sample", "sample_ms", "sample_ticks"))),
          ("  sonar (fix-level)", ("sim/sonar/fixlevel.py", "render")),
          ("  sonar (renderer)", ("sim/sonar/renderer.py", "render")),
-         ("run bookkeeping (on_tick)", ("sim/experiments/run.py", "on_tick")))
+         ("run bookkeeping (on_tick)", ("sim/experiments/run.py", "on_tick")),
+         ("run bookkeeping (on_stretch)", ("sim/experiments/run.py", "on_stretch")),
+         ("stretch events (health, fix)", ("sim/stretch.py", "_event_tick")),
+         ("  engine's event work", ("core/engine/stretch.py", ("stretch_health", "stretch_fix"))),
+         ("stretch ends: note_stretch", ("sim/link.py", "note_stretch")),
+         ("  engine end_stretch", ("core/engine/stretch.py", "end_stretch")),
+         ("  sim stretch_kit", ("sim/link.py", "stretch_kit")))
 
 
 #: each fidelity's last loop's ``stretch`` (sim.stretch: the share of ticks in stretches)
@@ -133,7 +139,8 @@ def main() -> int:
           f"{med['fix'][1] / med['image'][1]:.2f} (CPU)")
     for fid, st in STRETCH.items():
         if st:
-            print(f"  {fid:<5}  {st['share'] * 100:5.1f} % of ticks in {st['stretches']} stretches; "
+            print(f"  {fid:<5}  {st['share'] * 100:5.1f} % of ticks in {st['stretches']} stretches "
+                  f"({st['stretches'] / a.duration:.2f} a simulated second); "
                   f"per tick: {st['python_ticks']}; breaks: {st['breaks']}")
     pc = ping_cost(a.pings)
     print(f"one ping, CPU: image (render + detect) {pc['image']:.0f} us, fix (draw + judge) "

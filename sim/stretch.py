@@ -52,8 +52,9 @@ from core.engine.stretch import BREAK_HEALTH, K_T, quiet_tick_nb, stretch_enable
 from core.link import make_safe
 from sim.simulator import SK_BUF, kit_time_nb, send_tau_nb, sim_tick_nb
 
-#: the longest stretch, ticks (its records' block; the run's block flush bounds it too)
-STRETCH_MAX = 500
+#: the longest stretch, ticks (its records' block; the run's block flush bounds it too:
+#: sim.experiments.run.ROW_BLOCK, the same 30 s at 50 Hz)
+STRETCH_MAX = 1500
 #: a stretch tick's record: the floats the run's ``on_tick`` puts a tick (sim.experiments.run:
 #: the engine's values in its ENGINE_COLUMNS' order, then the simulator's state eta, nu), the
 #: setpoint's four the run's (``on_tick.stretch_room(engine, sp)`` writes them)
@@ -202,34 +203,52 @@ def _python_loop(kits: _Kits, sk: Any, ek: Any, rows: np.ndarray, bound: int, ta
     out[:3] = (bound, 0, 0)
 
 
-def _health_tick(engine: Any, link: Any, ek: Any, rows: np.ndarray, m: int, tau: np.ndarray,
-                 rec: np.ndarray, sp: np.ndarray, recs: np.ndarray, state: np.ndarray,
-                 on_stretch: Any, kits: _Kits) -> bool:
-    """A tick the engine's kit broke at its 4 Hz link-health check (``BREAK_HEALTH``; the
-    link's health already up to date with the stretch's rows: ``SimLink.note_stretch``)
-    finished without a whole Python tick: the check alone (``Engine.stretch_health``); when
-    it finds nothing, the quiet tick again on the same rows and time, the stretch's objects
-    made (``Engine.end_stretch``), the command sent through the link and the tick's record
-    handed to the run (``on_stretch``): True. False when the tick was finished in Python
-    instead (a link problem: ``stretch_health`` walked the ladder; or the quiet tick stopping
-    at a later stage: ``Engine.finish_tick`` here): the run's ``on_tick`` is then the
-    caller's."""
+#: :func:`_event_tick`'s outcomes: the tick done compiled and its command in the fresh kit
+#: (the stretch goes on); done compiled but its command sent through the link (the stretch
+#: ends after it: no fresh kit, or its bound reached); finished in Python (the stretch ends
+#: before it: the run's ``on_tick`` is then the caller's)
+EV_ON, EV_SENT, EV_PYTHON = range(3)
+
+
+def _event_tick(engine: Any, link: Any, kits: _Kits, sk: Any, ek: Any, code: int,
+                rows: np.ndarray, m: int, tau: np.ndarray, rec: np.ndarray, sp: np.ndarray,
+                r: np.ndarray, state: np.ndarray, period: float, left: int) -> tuple:
+    """A stretch's tick the engine's kit broke at an event the kits go on through: its 4 Hz
+    link-health check (``BREAK_HEALTH``). The simulator's kit is ended first
+    (``SimLink.note_stretch``: its Python state, the link's counts up to date with the
+    stretch's rows, as the check and any Python send need them); then the event's work alone
+    in Python (``Engine.stretch_health``); when it finds nothing, the quiet tick again on the same
+    rows and time (it goes on compiled from where it broke), its record written into ``r``
+    (:func:`_record`) and its command sent into a fresh simulator kit (``SimLink.stretch_kit``
+    for the ``left`` periods after it; :func:`send_tau_nb`), the engine's kit kept: no
+    ``Engine.end_stretch``, no Python object made. Returns ``(outcome, sk)``: :data:`EV_ON`
+    and the fresh kit (the stretch goes on with it); :data:`EV_SENT` (no fresh kit, or
+    ``left`` 0, or the kit refused the command: it went through the link; the tick's record
+    written, the stretch ends after it); :data:`EV_PYTHON` (the event's work found a problem and
+    finished the tick in Python, or the resumed tick stopped at a later stage,
+    ``Engine.finish_tick``: the stretch ends before it)."""
+    link.note_stretch(sk)
     if not engine.stretch_health(rows, m):
-        return False
+        return EV_PYTHON, None
     t = float(ek[8][K_T])
-    code = kits.quiet_tick_nb(ek, rows, m, t, tau, rec)
-    if code:
-        engine.finish_tick(code, rows, m)
-        return False
+    c = kits.quiet_tick_nb(ek, rows, m, t, tau, rec)
+    if c:
+        engine.finish_tick(c, rows, m)
+        return EV_PYTHON, None
+    record = _record.py_func
+    nk = link.stretch_kit(period, left) if left > 0 else None
+    if nk is not None and kits.send_tau_nb(nk, tau) == 0:
+        record(r, t, rec, sp, state)
+        return EV_ON, nk
+    if nk is not None:      # (the kit refused the command: the link's Python takes it)
+        link.note_stretch(nk)
     engine.end_stretch()
     try:
         link.send_tau(engine.tau)
     except Exception as exc:  # (as Engine.tick's send)
         engine._link_error(f"send_tau failed: {exc}")
-    if on_stretch is not None:
-        _record.py_func(recs[0], t, rec, sp, state)
-        on_stretch(recs[:1])
-    return True
+    record(r, t, rec, sp, state)
+    return EV_SENT, None
 
 
 def run_lockstep(engine: Any, simlink: Any, duration: float,
@@ -269,6 +288,9 @@ def run_lockstep(engine: Any, simlink: Any, duration: float,
         raise
     return n
 
+
+#: StretchStats.breaks' key of the 4 Hz health check (core.engine.stretch.BREAK_HEALTH)
+_HEALTH_KEY = f"engine {BREAK_HEALTH}"
 
 #: whether this process's compiled loop was loaded (:attr:`StretchStats.warm_s`)
 _LOOP_LOADED: list = []
@@ -336,28 +358,50 @@ def _run(engine: Any, link: Any, kits: _Kits, n: int, period: float,
             refused("sim kit")
             k += 1
             continue
-        if loop is not None:
-            if not _LOOP_LOADED:   # (a call with no tick loads the loop and its callees)
-                w0, c0 = time.perf_counter(), time.process_time()
-                loop(sk, ek, rows, 0, tau, rec, sp, recs, out)
-                _LOOP_LOADED.append(True)
-                st.warm_s += time.perf_counter() - w0
-                st.warm_cpu_s += time.process_time() - c0
-            loop(sk, ek, rows, bound, tau, rec, sp, recs, out)
-        else:
-            _python_loop(kits, sk, ek, rows, bound, tau, rec, sp, recs, out, state)
-        j, code, m = out.tolist()
+        if loop is not None and not _LOOP_LOADED:   # (a call with no tick loads the loop)
+            w0, c0 = time.perf_counter(), time.process_time()
+            loop(sk, ek, rows, 0, tau, rec, sp, recs, out)
+            _LOOP_LOADED.append(True)
+            st.warm_s += time.perf_counter() - w0
+            st.warm_cpu_s += time.process_time() - c0
+        done = 0          # the stretch's ticks done, their records recs[:done]
+        while True:       # (again after each event the kits go on through: _event_tick)
+            if loop is not None:
+                loop(sk, ek, rows, bound - done, tau, rec, sp, recs[done:], out)
+            else:
+                _python_loop(kits, sk, ek, rows, bound - done, tau, rec, sp, recs[done:], out,
+                             state)
+            j, code, m = out.tolist()
+            done += j
+            if code != BREAK_HEALTH:
+                break
+            breaks[_HEALTH_KEY] = breaks.get(_HEALTH_KEY, 0) + 1
+            ev, sk = _event_tick(engine, link, kits, sk, ek, code, rows, m, tau, rec, sp,
+                                 recs[done], state, period, bound - done - 1)
+            if ev == EV_PYTHON:
+                break
+            done += 1
+            if ev == EV_SENT:
+                code = 0
+                break
         idle = 0
-        link.note_stretch(sk)         # the simulator's Python state and the link's health
-        if j:                         # the quiet ticks' objects: the engine's and the run's
+        if sk is not None:
+            link.note_stretch(sk)     # the simulator's Python state and the link's health
+        if done:                      # the quiet ticks' objects: the engine's and the run's
             if code <= 0 or code == SEND_BROKE:   # (Engine.finish_tick ends it itself first)
                 engine.end_stretch()
             if on_stretch is not None:
-                on_stretch(recs[:j])
+                on_stretch(recs[:done])
             st.stretches += 1
-            st.stretched += j
-            k += j
+            st.stretched += done
+            k += done
         if code == 0:
+            continue
+        if code == BREAK_HEALTH:      # (its work, or a later stage, done in Python: _event_tick)
+            if on_tick is not None:
+                on_tick(engine)
+            python["break"] = python.get("break", 0) + 1
+            k += 1
             continue
         key = f"sim {code}" if code < 0 else ("send" if code == SEND_BROKE else f"engine {code}")
         breaks[key] = breaks.get(key, 0) + 1
@@ -369,15 +413,6 @@ def _run(engine: Any, link: Any, kits: _Kits, n: int, period: float,
                 link.send_tau(engine.tau)
             except Exception as exc:  # (as Engine.tick's send)
                 engine._link_error(f"send_tau failed: {exc}")
-        elif code == BREAK_HEALTH:    # the 4 Hz health check in Python, the tick on compiled
-            if _health_tick(engine, link, ek, rows, m, tau, rec, sp, recs, state, on_stretch,
-                            kits):
-                st.stretched += 1
-            else:                     # (a link problem, or a later stage: done in Python)
-                if on_tick is not None:
-                    on_tick(engine)
-                python["break"] = python.get("break", 0) + 1
-            k += 1
         else:                         # the engine stopped at a stage: Python finishes the tick
             engine.finish_tick(code, rows, m)
             if on_tick is not None:

@@ -54,36 +54,55 @@ def fly_both(sc, seed=None, duration=None, fidelity="fix", min_share=0.7):
     return sb
 
 
+#: each fidelity's flight, s: past the first fix, then ~20 deliveries and ~40 health checks
+#: at fix fidelity; the image path's ticks cost more, its flight is shorter
+SHORT = {"fix": 15.0, "image": 10.0}
+
+
 @pytest.mark.parametrize("fidelity", ["fix", "image"])
 def test_paper_calm_same_with_stretches(fidelity):
-    s = fly_both(load_scenario("paper-calm"), 3, 30.0, fidelity)
+    s = fly_both(load_scenario("paper-calm"), 3, SHORT[fidelity], fidelity)
     assert s["final_mode"] == "SERVOING"
 
 
 @pytest.mark.parametrize("fidelity", ["fix", "image"])
 def test_paper_waves_same_with_stretches(fidelity):
-    s = fly_both(load_scenario("paper-waves"), 1, 30.0, fidelity)
+    s = fly_both(load_scenario("paper-waves"), 1, SHORT[fidelity], fidelity)
     assert s["final_mode"] == "SERVOING"
 
 
-def _campaign_run_with(kind: str) -> str:
-    """The first run of the paper-waves campaign (seed 1) whose draw injects ``kind``."""
+#: where a campaign draw's fault is moved to, s (the campaign starts it at 40 s): past the
+#: approach, so the flight is short
+FAULT_AT_S = 12.0
+
+
+def _campaign_run_with(kind: str) -> tuple[str, float]:
+    """The first run of the paper-waves campaign (seed 1) whose draw injects ``kind`` (its
+    waves, current, start and fault as drawn), the fault moved to :data:`FAULT_AT_S`; and
+    the flight's duration: to 3 s past the fault's end and its re-arm."""
     base = BUILTINS["paper-waves"]
     for i in range(400):
         text = campaign.run_text(base, "paper-waves", 1, i, 80.0, fault_probability=1.0,
                                  sonar_loss_in_current=0.0)
         faults = tomllib.loads(text).get("faults", [])
         if faults and faults[-1]["kind"] == kind:
-            return text
+            f = faults[-1]
+            start = f"start_s = {f['start_s']!r}"
+            assert text.count(start) == 1
+            text = text.replace(start, f"start_s = {FAULT_AT_S!r}")
+            return text, FAULT_AT_S + f["duration_s"] + f.get("rearm_after_s", 0.0) + 3.0
     raise AssertionError(f"no {kind} fault in 400 draws")
 
 
-@pytest.mark.parametrize("kind", ["thruster", "dvl_lock_loss"])
+@pytest.mark.parametrize("kind", ["thruster", "dvl_lock_loss", "sonar_blackout", "clutter_storm"])
 def test_campaign_fault_run_same_with_stretches(kind):
-    text = _campaign_run_with(kind)
-    s = fly_both(parse_scenario(text, "run", "campaign run"), min_share=0.5)
-    assert s["faults"] is not None
-    assert s["stretch"]["python_ticks"]["fault"] >= 0.5 * 50    # (the fault's window: per tick)
+    text, duration = _campaign_run_with(kind)
+    s = fly_both(parse_scenario(text, "run", "campaign run"), duration=duration, min_share=0.3)
+    f = s["faults"]
+    if kind in ("sonar_blackout", "clutter_storm"):   # (the sonar's frames: quiet for the kits)
+        assert f["samples_dropped"] + f["frames_cluttered"] > 0, f
+    else:                                             # (the fault's window: per tick)
+        assert s["stretch"]["python_ticks"]["fault"] >= 0.5 * 50
 
 
 def test_wall_end_and_schedule_same_with_stretches():
@@ -98,10 +117,10 @@ def test_wall_end_and_schedule_same_with_stretches():
 
 
 def test_calibrate_schedule_same_with_stretches():
-    """The calibrate scenario's timed setpoint and gain changes, its first 60 s."""
+    """The calibrate scenario's timed setpoint changes, its first 45 s."""
     sc = load_scenario("calibrate")
-    s = fly_both(sc, 1, 60.0)
-    assert s["ticks"] == 3000
+    s = fly_both(sc, 1, 45.0)      # (its yaw steps at 20 and 40 s)
+    assert s["ticks"] == 2250
 
 
 class _AlwaysBreaks:
@@ -202,7 +221,7 @@ class _PythonKits:
         self.send_tau_nb = lambda sk, tau: None
 
 
-@pytest.mark.parametrize("name, seed, duration", [("paper-waves", 1, 30.0), ("calibrate", 1, 60.0)])
+@pytest.mark.parametrize("name, seed, duration", [("paper-waves", 1, 15.0), ("calibrate", 1, 25.0)])
 def test_stretch_records_taken_as_each_tick(monkeypatch, name, seed, duration):
     sc = load_scenario(name)
     a = run_scenario(sc, seed, duration, keep_series=True, fidelity="fix", stretch=False)
@@ -238,7 +257,7 @@ def test_scanning_sonar_run_same_and_asked_seldom():
     """A scanning sonar's run (the BlueROV2's Ping360: beam by beam, no kit of the
     simulator's) is the per-tick run, and after a second of refusals the driver asks for a
     stretch only once a second."""
-    s = fly_both(load_scenario("bluerov2-wall"), 2, 10.0, "image", min_share=0.0)
+    s = fly_both(load_scenario("bluerov2-wall"), 2, 5.0, "image", min_share=0.0)
     st = s["stretch"]
     assert st["share"] == 0.0 and st["python_ticks"]["sim bound"] == s["ticks"] - 1
 

@@ -74,8 +74,8 @@ SEGMENT_FIELDS = ("ex_max_m", "epsi_max_deg", "ez_max_m", "eydot_max_mps", "ex_r
                   "epsi_rms_deg", "ez_rms_m", "eydot_rms_mps")
 
 #: ticks whose rows are moved into the run's series, and scored on the truth, at once
-#: (:func:`score_states`)
-ROW_BLOCK = 500
+#: (:func:`score_states`); a stretch (sim.stretch.STRETCH_MAX) ends at the block's end
+ROW_BLOCK = 1500
 #: the recent ticks whose true states the fix checks look a capture time up in (2 s at 50 Hz)
 POSES = 100
 
@@ -479,15 +479,31 @@ def _run(scenario: Any, seed: int | None, duration: float | None, record: str | 
         sp_out[0], sp_out[1], sp_out[2], sp_out[3] = x_d, psi_d_deg, z_d, ydot_d
         return room
 
-    def on_stretch(recs: np.ndarray) -> None:
+    def on_stretch(recs: np.ndarray, fixes: Any = ()) -> None:
         """A stretch's ticks (:data:`sim.stretch.RECORD_COLUMNS`, a row each) taken as
-        ``on_tick`` takes each of its ticks: its records into the block, its modes, its
-        count, the block flushed where it ends one. A stretch changes no mode, takes no fix,
-        saturates no axis and meets no schedule item or fault (the kits and
-        :func:`stretch_room` bound it so), so nothing else of ``on_tick`` happens in it."""
-        nonlocal k
+        ``on_tick`` takes each of its ticks: its records moved into numpy as a block (after
+        the per-tick ticks' before it, :func:`settle_records`: the same rows and ring rows,
+        the same floats, no list made), its fixes' checks, its modes, its count, the block
+        flushed where it ends one. ``fixes``: the fixes the stretch took (sim.stretch's
+        ``Engine.stretch_fix``), ``(i, fix, fixes_accepted, frame_id)`` with ``i`` the row of
+        its tick in ``recs`` and the engine's counts after it, each checked as ``on_tick``
+        checks a tick's new fix and frame. A stretch changes no
+        mode, saturates no axis, rejects no frame and meets no schedule item or fault (the
+        kits and :func:`stretch_room` bound it so), so nothing else of ``on_tick`` happens
+        in it."""
+        nonlocal k, fixes_seen, frames_seen
         m = recs.shape[0]
-        put(recs.ravel().tolist())
+        if block:
+            settle_records()
+        j, r = cur[1], cur[2]
+        rows[r:r + m, ENGINE_COLUMNS] = recs[:, 0:n_engine]
+        rows[r:r + m, 5] = np.degrees(rows[r:r + m, 5])
+        ring[j:j + m] = recs[:, n_engine:]
+        ring_t[j:j + m] = recs[:, 0]
+        cur[1], cur[2] = j + m, r + m
+        for i, fix, fixes_seen, frames_seen in fixes:   # (on_tick's: the fix's check, then
+            fix_checks.append((check_fix, fix, j + i + 1))   # its frame's second lines)
+            fix_checks.append((check_second_lines, fix, j + i + 1))
         modes.extend([mode_seen] * m)   # (the mode of the tick before, as each of its ticks')
         k += m
         if k - cur[3] == block_ticks and k <= n:
