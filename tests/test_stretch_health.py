@@ -185,7 +185,7 @@ def test_sonar_going_stale_mid_stretch_alerts_at_the_same_tick():
     # 2.5 s, stale after 1.9 s) at the health check at 4.44 s inside a stretch, its alert
     # raised there (once); fresh again after it
     ref, out = assert_same_three_ways([{"kind": "sonar_blackout", "start_s": 3.0,
-                                        "duration_s": 4.0}], 10.0, stale_s={"sonar": 1.9})
+                                        "duration_s": 4.0}], 8.0, stale_s={"sonar": 1.9})
     stale = [a for a in ref["alerts"] if a["text"].startswith("sonar stale")]
     assert len(stale) == 1 and 4.4 < stale[0]["t"] <= 4.7, ref["alerts"]
     assert stale[0]["t"] in out["resume"]["checks"]   # raised by the check inside a stretch
@@ -194,8 +194,8 @@ def test_sonar_going_stale_mid_stretch_alerts_at_the_same_tick():
 
 
 def test_dvl_unplugged_goes_stale_and_down_with_the_same_alerts_and_modes():
-    ref, out = assert_same_three_ways([{"kind": "unplugged", "device": "dvl", "start_s": 4.0,
-                                        "duration_s": 3.0}], 10.0)
+    ref, out = assert_same_three_ways([{"kind": "unplugged", "device": "dvl", "start_s": 3.0,
+                                        "duration_s": 3.0}], 8.0)
     texts = _texts(ref["alerts"])
     assert any(s.startswith("dvl stale") for s in texts), texts
     assert any("link down: dvl (unplugged)" in r for _, _, r in ref["modes"]), ref["modes"]
@@ -203,8 +203,8 @@ def test_dvl_unplugged_goes_stale_and_down_with_the_same_alerts_and_modes():
 
 
 def test_gyro_unplugged_goes_down_with_the_same_alerts_and_modes():
-    ref, out = assert_same_three_ways([{"kind": "unplugged", "device": "gyro", "start_s": 4.0,
-                                        "duration_s": 2.0}], 8.0)
+    ref, out = assert_same_three_ways([{"kind": "unplugged", "device": "gyro", "start_s": 3.0,
+                                        "duration_s": 2.0}], 6.5)
     texts = _texts(ref["alerts"])
     assert any(s.startswith("gyro stale") for s in texts), texts
     assert any("link down: gyro (unplugged)" in r for _, _, r in ref["modes"]), ref["modes"]

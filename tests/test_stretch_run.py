@@ -106,21 +106,21 @@ def test_campaign_fault_run_same_with_stretches(kind):
 
 
 def test_wall_end_and_schedule_same_with_stretches():
-    """A faster wall-end (0.3 m/s along its 30 m wall): it reaches the end and holds there,
-    its schedule item (x_d 3.0 -> 2.5 m) applied on the way."""
-    text = (BUILTINS["wall-end"].replace("duration_s = 560.0", "duration_s = 80.0")
-            .replace("settle_s = 40.0", "settle_s = 10.0").replace("ydot_d = 0.05", "ydot_d = 0.3")
-            .replace("t_s = 200.0", "t_s = 15.0"))
+    """A faster, shorter wall-end (0.3 m/s along a 10 m wall): it reaches the end (at ~24 s)
+    and holds there, its schedule item (x_d 3.0 -> 2.5 m) applied on the way."""
+    text = (BUILTINS["wall-end"].replace("duration_s = 560.0", "duration_s = 28.0")
+            .replace("settle_s = 40.0", "settle_s = 8.0").replace("ydot_d = 0.05", "ydot_d = 0.3")
+            .replace("t_s = 200.0", "t_s = 8.0")) + "\n[world]\nlength_m = 10.0\n"
     s = fly_both(parse_scenario(text, "wall-end-fast", "test"), 1, min_share=0.5)
     assert "WALL END" in [m[1] for m in s["mode_changes"]]
     assert s["stretch"]["python_ticks"]["run"] >= 2    # (its first tick, its schedule item's)
 
 
 def test_calibrate_schedule_same_with_stretches():
-    """The calibrate scenario's timed setpoint changes, its first 45 s."""
+    """The calibrate scenario's timed setpoint changes, its first 41 s."""
     sc = load_scenario("calibrate")
-    s = fly_both(sc, 1, 45.0)      # (its yaw steps at 20 and 40 s)
-    assert s["ticks"] == 2250
+    s = fly_both(sc, 1, 41.0)      # (its yaw steps at 20 and 40 s)
+    assert s["ticks"] == 2050
 
 
 class _AlwaysBreaks:
