@@ -31,9 +31,12 @@ the calm's ``until``) do not bound it: its compiled tick checks them itself and 
 (the health check: ``BREAK_HEALTH``, "engine 6", after its intake and estimate, which are done
 compiled; ``Engine.finish_tick`` runs the check in Python and the tick goes on compiled; the
 calm's end or a watch failing: ``BREAK_CALM``, "engine 3", the ladder on in Python): cheaper
-than a whole per-tick tick (paper-calm at fix fidelity: 0.289 against 0.316 s CPU for 60 s). A stretch is used only where it is exact: the kits say None (a
-recorder, an ident, an open tuning segment, ...) and a run whose ``on_tick`` cannot take a
-stretch's records gets none.
+than a whole per-tick tick (paper-calm at fix fidelity: 0.289 against 0.316 s CPU for 60 s). A stretch is used only where it is exact: the kits say None (an
+ident, an open tuning segment, ...) and a run whose ``on_tick`` cannot take a stretch's
+records gets none. A recorded run stretches when its recorder taps stretches (the lockstep
+recorder, ``ProcessRecorder.stretch_tap``: its ticks recorded from the kits' arrays,
+:mod:`core.recording.stretch_tap`, the file the per-tick run's); with any other recorder
+every tick runs per tick.
 
 The switch: ``SONARSERVO_STRETCH=0`` in the environment (or ``stretch=False``) runs the
 per-tick path, :func:`core.clock.run_lockstep`, unchanged.
@@ -50,6 +53,7 @@ from numba import njit
 from core.clock import run_lockstep as run_per_tick
 from core.engine.stretch import BREAK_HEALTH, K_T, quiet_tick_nb, stretch_enabled
 from core.link import make_safe
+from core.recording.stretch_tap import NO_TAP, tap_tick_nb
 from sim.simulator import SK_BUF, kit_time_nb, send_tau_nb, sim_tick_nb
 
 #: the longest stretch, ticks (its records' block; the run's block flush bounds it too)
@@ -113,6 +117,8 @@ class _Kits:
         self.quiet_tick_nb, self.sim_tick_nb, self.send_tau_nb = quiet_tick_nb, sim_tick_nb, send_tau_nb
         self.kit_time_nb = kit_time_nb
         self.loop = stretch_loop_nb
+        #: a recorded run's recorder tap (core.recording.stretch_tap.StretchTap), or None
+        self.tap = None
 
 
 #: the outcome of a stretch's loop (``out``, int64): the ticks done, the code that broke it (0:
@@ -150,11 +156,12 @@ def _record(r, t, rec, sp, state):  # pragma: no cover - compiled
 
 
 @njit(cache=True)
-def stretch_loop_nb(sk, ek, rows, bound, tau, rec, sp, recs, out):  # pragma: no cover - compiled
+def stretch_loop_nb(sk, ek, rows, bound, tau, rec, sp, recs, out, tap):  # pragma: no cover - compiled
     """A stretch's ticks, at most ``bound``: per tick the simulator's period (``sim_tick_nb``),
     the engine's quiet tick from its rows (``quiet_tick_nb``) and its command (``send_tau_nb``),
     and the run's record of the tick into ``recs[j]`` (:func:`_record`: the simulator's state
-    from its kit's buffer ``sk[SK_BUF][0:12]``). Stops at the first code (``out``: :data:`OUT_TICKS`,
+    from its kit's buffer ``sk[SK_BUF][0:12]``) and, in a recorded run, the recorder's
+    (``tap``: core.recording.stretch_tap.tap_tick_nb; ``NO_TAP`` keeps nothing). Stops at the first code (``out``: :data:`OUT_TICKS`,
     :data:`OUT_CODE`, :data:`OUT_ROWS`). One call a stretch: numba calls the kits' compiled
     functions directly, their tuples of arrays unboxed once."""
     buf = sk[SK_BUF]
@@ -170,6 +177,7 @@ def stretch_loop_nb(sk, ek, rows, bound, tau, rec, sp, recs, out):  # pragma: no
             return
         s = send_tau_nb(sk, tau)
         _record(recs[j], t, rec, sp, buf)
+        tap_tick_nb(tap, j, t, ek, rows, m, tau)
         if s != 0:
             out[0], out[1], out[2] = j + 1, SEND_BROKE, 0
             return
@@ -178,7 +186,7 @@ def stretch_loop_nb(sk, ek, rows, bound, tau, rec, sp, recs, out):  # pragma: no
 
 def _python_loop(kits: _Kits, sk: Any, ek: Any, rows: np.ndarray, bound: int, tau: np.ndarray,
                  rec: np.ndarray, sp: np.ndarray, recs: np.ndarray, out: np.ndarray,
-                 state: np.ndarray) -> None:
+                 state: np.ndarray, tap: tuple = NO_TAP) -> None:
     """:func:`stretch_loop_nb`'s loop in Python over the kits' calls (a kit of Python
     functions: tests/test_stretch_run.py)."""
     sim_tick_nb, quiet_tick_nb, send_tau_nb, now = (kits.sim_tick_nb, kits.quiet_tick_nb,
@@ -196,6 +204,7 @@ def _python_loop(kits: _Kits, sk: Any, ek: Any, rows: np.ndarray, bound: int, ta
             return
         s = send_tau_nb(sk, tau)
         record(recs[j], t, rec, sp, state)
+        tap_tick_nb.py_func(tap, j, t, ek, rows, m, tau)
         if s:
             out[:3] = (j + 1, SEND_BROKE, 0)
             return
@@ -222,6 +231,8 @@ def _health_tick(engine: Any, link: Any, ek: Any, rows: np.ndarray, m: int, tau:
         engine.finish_tick(code, rows, m)
         return False
     engine.end_stretch()
+    if kits.tap is not None:   # (a recorded run: the tick's record, its poll kept before)
+        kits.tap.tick_of(engine)
     try:
         link.send_tau(engine.tau)
     except Exception as exc:  # (as Engine.tick's send)
@@ -251,7 +262,8 @@ def run_lockstep(engine: Any, simlink: Any, duration: float,
         engine.stretch_on = on   # (the engine's own switch too: off, it asks for no kit)
     kits = _Kits(engine, simlink) if on else None
     hooks_ok = on_tick is None or (hasattr(on_tick, "on_stretch") and hasattr(on_tick, "stretch_room"))
-    if kits is None or not kits.ok or not hooks_ok:
+    recorder = getattr(engine, "recorder", None)   # (one that taps stretches, or every tick per tick)
+    if kits is None or not kits.ok or not hooks_ok or not (recorder is None or hasattr(recorder, "stretch_tap")):
         n = run_per_tick(engine, simlink, duration, on_tick)
         if stats is not None:
             stats.ticks += n
@@ -262,11 +274,16 @@ def run_lockstep(engine: Any, simlink: Any, duration: float,
     period = engine.config.period_s
     n = int(round(duration / period))
     st = stats if stats is not None else StretchStats()
+    if recorder is not None:
+        kits.tap = recorder.stretch_tap(STRETCH_MAX, ROWS_PER_TICK)
     try:
         _run(engine, simlink, kits, n, period, on_tick, st)
     except BaseException:
         make_safe(simlink)   # as the per-tick loop: no thrust command left in force
         raise
+    finally:
+        if kits.tap is not None:
+            recorder.stretch_tap_done(kits.tap)
     return n
 
 
@@ -288,6 +305,8 @@ def _run(engine: Any, link: Any, kits: _Kits, n: int, period: float,
     tau = np.zeros(4)
     rec = np.zeros(9)
     sp = np.full(4, np.nan)
+    tap = kits.tap
+    taps = tap.arrays if tap is not None else NO_TAP
     python, breaks = st.python, st.breaks
     k = 0
     idle = wait = 0     # the ticks refused in a row; those left to run without asking
@@ -339,16 +358,21 @@ def _run(engine: Any, link: Any, kits: _Kits, n: int, period: float,
         if loop is not None:
             if not _LOOP_LOADED:   # (a call with no tick loads the loop and its callees)
                 w0, c0 = time.perf_counter(), time.process_time()
-                loop(sk, ek, rows, 0, tau, rec, sp, recs, out)
+                loop(sk, ek, rows, 0, tau, rec, sp, recs, out, taps)
                 _LOOP_LOADED.append(True)
                 st.warm_s += time.perf_counter() - w0
                 st.warm_cpu_s += time.process_time() - c0
-            loop(sk, ek, rows, bound, tau, rec, sp, recs, out)
+            loop(sk, ek, rows, bound, tau, rec, sp, recs, out, taps)
         else:
-            _python_loop(kits, sk, ek, rows, bound, tau, rec, sp, recs, out, state)
+            _python_loop(kits, sk, ek, rows, bound, tau, rec, sp, recs, out, state, taps)
         j, code, m = out.tolist()
         idle = 0
         link.note_stretch(sk)         # the simulator's Python state and the link's health
+        if tap is not None:           # a recorded run: the ticks' polls and records, the broken one's poll
+            if j:
+                tap.ticks(j, engine.mode, engine.link.armed)
+            if 0 < code < SEND_BROKE:
+                tap.poll(rows, m, ek, engine.link.armed)
         if j:                         # the quiet ticks' objects: the engine's and the run's
             if code <= 0 or code == SEND_BROKE:   # (Engine.finish_tick ends it itself first)
                 engine.end_stretch()

@@ -227,13 +227,6 @@ def test_stretch_record_is_the_runs_tick_record():
     assert stretch_mod.RECORD_WIDTH == len(ENGINE_COLUMNS) + 12
 
 
-def test_recorded_run_ticks_one_by_one(tmp_path):
-    """A recorded run has every tick in its recording: no stretch (the per-tick path whole)."""
-    s = run_scenario(load_scenario("paper-calm"), 3, 3.0, record=str(tmp_path / "r.mcap"),
-                     keep_series=False, stretch=True)["summary"]
-    assert s["stretch"]["share"] == 0.0 and s["stretch"]["python_ticks"] == {"no stretch": s["ticks"]}
-
-
 def test_scanning_sonar_run_same_and_asked_seldom():
     """A scanning sonar's run (the BlueROV2's Ping360: beam by beam, no kit of the
     simulator's) is the per-tick run, and after a second of refusals the driver asks for a

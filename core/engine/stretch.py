@@ -52,7 +52,7 @@ What is checked once, when the kit is made (``Engine.stretch_kit``, None when an
 the calm built and its key (``CALM_KEY``) the engine's (only events change it), its one tick
 look the surge monitor's (left to the law, or run by the ladder: the same step before the
 same law) or none, a law of :meth:`Stretch._stretch_law`, the thrust on, the three navigation
-devices heard, no recorder, no link report, no sonar beams, no open saturation, no refusal
+devices heard, no recorder (but one a stretch driver taps: :meth:`Stretch.recorder_taps_stretch`), no link report, no sonar beams, no open saturation, no refusal
 run of the depth gate, the journal's segment the law's (no step test holding, no command
 pending).
 
@@ -412,12 +412,12 @@ class Stretch:
 
     def _kit_inputs_hold(self, calm) -> bool:
         """What a kit needs of the engine's event inputs, checked whenever a kit is handed
-        out (made or reused): no recorder, the calm's key (``CALM_KEY``: the mode, its
+        out (made or reused): no recorder (but a tapped one), the calm's key (``CALM_KEY``: the mode, its
         reason, the operator's arm and the link's, ...) as the calm was built on, the same
         link with no report hook, the tick's thrust on (``_thrust_is_on``: armed, a mode
         that flies). The per-tick ladder checks the key every tick; a kit's ticks cannot
         (the link's arm is read in Python), so every kit handed out is checked here."""
-        if self.recorder is not None:
+        if self.recorder is not None and not self.recorder_taps_stretch():
             return False
         try:
             if CALM_KEY(self) != calm.key:
@@ -426,6 +426,12 @@ class Stretch:
             return False
         return (self.link is self._report_link and self._report_to is None
                 and self._thrust_is_on())
+
+    def recorder_taps_stretch(self) -> bool:
+        """Whether the engine's recorder records a stretch's ticks from the kits' arrays (a
+        stretch driver tapping it: ``core.recording.stretch_tap``, the recorder's
+        ``stretch_tap_open``); any other recorder needs every tick's objects: no kit."""
+        return getattr(self.recorder, "stretch_tap_open", False) is True
 
     def stretch_kit(self) -> tuple | None:
         """The kit for :func:`quiet_tick_nb` from the engine as its last tick left it, or
@@ -453,7 +459,8 @@ class Stretch:
                     return kit
             self.end_stretch()
             self._kit = None
-        if (not on or calm is None or self.recorder is not None or self._last_tick_t is None
+        if (not on or calm is None or self._last_tick_t is None
+                or (self.recorder is not None and not self.recorder_taps_stretch())
                 or not (self.calm_ticks and self.steady_ticks)):
             return None
         looks = calm.looks

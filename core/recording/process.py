@@ -751,6 +751,25 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
             return
         self._head += 32 + nbytes
 
+    #: a stretch driver taps this recorder (:meth:`stretch_tap`): the engine hands out its
+    #: kits with the recorder on (``Engine._kit_inputs_hold``)
+    stretch_tap_open = False
+
+    def stretch_tap(self, ticks: int, rows_per_tick: int) -> Any:
+        """The tap of a recorded run's stretches (:class:`core.recording.stretch_tap.StretchTap`:
+        their ticks recorded from the kits' arrays, exactly as the per-tick path records them),
+        for a stretch of at most ``ticks`` ticks of at most ``rows_per_tick`` sample rows each;
+        :attr:`stretch_tap_open` set until :meth:`stretch_tap_done`."""
+        from core.recording.stretch_tap import StretchTap
+        tap = StretchTap(self, ticks, rows_per_tick)
+        self.stretch_tap_open = True
+        return tap
+
+    def stretch_tap_done(self, tap: Any) -> None:
+        """The stretch driver's run over: the engine's kits refused again while recording."""
+        self.stretch_tap_open = False
+        tap.close()
+
     def write_fix(self, fix: Any, to_record: Any) -> None:
         """A wall fix (frozen) kept, in its place among the polls and ticks; its record built at
         the hand-over (:meth:`_write_ring`), as the writer thread builds it, and handed over

@@ -459,7 +459,7 @@ def _run(scenario: Any, seed: int | None, duration: float | None, record: str | 
         -1 while a fault is on (or its injector's next action is this tick). The setpoint's
         x_d, psi_d_deg, z_d, ydot_d of the stretch's records are written into ``sp_out``."""
         nonlocal sp_seen, x_d, psi_d_deg, z_d, ydot_d
-        if rec is not None or ident_ticks is not None or k >= n or eng.mode != mode_seen:
+        if ident_ticks is not None or k >= n or eng.mode != mode_seen:
             return 0    # (the mode not yet the run's: its first tick)
         room = min(n - k, block_ticks - (k - cur[3]))   # its last tick flushes the block
         t = eng.t
@@ -503,9 +503,10 @@ def _run(scenario: Any, seed: int | None, duration: float | None, record: str | 
     warm_engine(engine, WARM_PARTS if fidelity == "image" else ("follower", "surge_monitor"))
     w0, c0 = time.perf_counter(), time.process_time()
     try:
-        # (a recorded or an identification run: every tick per tick, from the start)
+        # (an identification run: every tick per tick, from the start; a recorded one's
+        # stretches recorded by the recorder's tap: core.recording.stretch_tap)
         ticks = run_lockstep(engine, link, dur, on_tick,
-                             stretch if rec is None and ident_ticks is None else False, stretch_stats)
+                             stretch if ident_ticks is None else False, stretch_stats)
     finally:
         # (the process's first stretch loads the compiled loop: start-up, left out)
         wall_time = time.perf_counter() - w0 - stretch_stats.warm_s

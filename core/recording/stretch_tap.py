@@ -1,0 +1,350 @@
+"""A recorded run's stretch: the lockstep recorder's tap of the compiled quiet ticks (issue 25).
+
+A lockstep run recorded by :class:`core.recording.process.ProcessRecorder` records, per tick,
+the link's poll (the tap's, :class:`core.recording.process._Tap`) and the engine's tick
+record (``Engine.tick`` -> ``write_tick``), both written into the recorder's ring as numbers
+(the ring's layout: core.recording.process). A stretch (:mod:`sim.stretch`) makes neither
+object: its ticks are compiled calls on the kits' arrays. This module records them all the
+same, exactly, from those arrays:
+
+- per tick, in the driver's compiled loop, after the engine's quiet tick:
+  :func:`tap_tick_nb` keeps the tick's numbers in the tap's block (``TapArrays``): its time,
+  its sample rows (the simulator's kit's rows of that tick, which ARE the poll's samples:
+  ``core.engine.stretch.sample_of_row`` makes the same objects of them), the kinds' key (which
+  classes the poll has, in order), and the tick record's numbers from the engine kit's arrays
+  as the quiet tick leaves them: the samples' counts (``K_N_*``), the estimate (the
+  estimator's state ``st[_X:_VAR_PSI + 1]`` and its code: ``WallEstimator._estimate``'s
+  fields), the thrust sent and the errors (``K_E_*``, e_psi in degrees by ``math.degrees`` as
+  ``Engine.end_stretch`` makes the errors dict);
+- at the stretch's end, in Python, :meth:`StretchTap.ticks` writes the block into the ring in
+  one compiled call (:func:`ring_rows_nb`): each tick one ``_TICK`` record with its poll's
+  fields, the same numbers the per-tick path's ``_write_ring`` packs, so the child writes the
+  same messages (the poll's, its samples', the tick's) in the same order. The poll's classes'
+  and the mode's names are the recorder's own table (``_name``, told through the pipe in
+  their place). A tick the call cannot write (a row key it has no name for yet is named
+  first; a poll of more rows than a key holds goes the per-tick way) or a full ring (the loop
+  waits for the child, as ever: it never drops) is taken in Python and the call goes on.
+
+The wall-clock stamps: a lossless recording's log times are the core time's
+(``log_time_ns``, from the anchor), a stretch's ticks' as any tick's; what differs from a
+per-tick run is only the recorder's wall-clock fields (the anchor, the child's status).
+
+A tick the engine's kit breaks (``Engine.finish_tick`` finishes it in Python, or its health
+check: ``Engine.stretch_health``) records its poll here (:meth:`StretchTap.poll`: the samples
+of its rows, in the recorder's list as the tap would have put them) before the Python part
+records anything; its tick record is then the engine's own (``write_tick``), or, for a health
+tick that goes on compiled, :meth:`StretchTap.tick_of` of the engine's objects
+(``Engine.end_stretch`` made them).
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from core.engine.stretch import (K_E_PSI, K_E_X, K_E_YDOT, K_E_Z, K_N_ATT, K_N_DEPTH, K_N_DVL,
+                                 K_N_GYRO, K_T, KIND_ATT, KIND_DEPTH, KIND_DVL, KIND_GYRO,
+                                 samples_of_rows)
+from core.fusion import _CODE, _X
+from core.messages import AttitudeSample, DepthSample, DvlSample, GyroSample
+
+#: a tap block's per-tick columns: the tick's time; the kinds' key (:func:`kinds_key`; -1: a
+#: poll too long for one); the tick's first row in the block's rows and how many; the
+#: samples' counts (DVL, gyro, attitude, depth); the estimate's 13 floats and valid
+#: (``core.recording.base.ESTIMATE_FIELDS``' order); tau sent (4); the errors (4: e_x,
+#: e_psi_deg, e_z, e_ydot)
+T_T, T_KEY, T_AT, T_M = range(4)
+T_COUNTS = 4
+T_EST = 8
+T_VALID = T_EST + 13
+T_TAU = T_VALID + 1
+T_ERR = T_TAU + 4
+TAP_WIDTH = T_ERR + 4
+#: the errors' keys of a quiet tick's record (``Engine.end_stretch``'s errors dict, in order)
+ERROR_KEYS = ("e_x", "e_psi_deg", "e_z", "e_ydot")
+#: the longest poll a kinds' key holds (5 ** 22 < 2 ** 53: exact as a float64)
+KEY_ROWS = 22
+#: a ring sample's fields per row kind, as the ring holds its class's fields
+#: (core.recording.process._LAYOUTS: DVL t u v w valid altitude; gyro t r valid; attitude
+#: t phi theta psi; depth t z)
+KIND_FIELDS = {KIND_DVL: 6, KIND_GYRO: 3, KIND_ATT: 4, KIND_DEPTH: 2}
+#: a row kind's sample class (core.engine.stretch.sample_of_row's)
+KIND_CLASSES = {KIND_DVL: DvlSample, KIND_GYRO: GyroSample, KIND_ATT: AttitudeSample,
+                KIND_DEPTH: DepthSample}
+
+# the ring's record codes and layout (core.recording.process: _TICK, _WRAP, _RING_AT, the
+# tick head's 36 floats); checked against that module when a tap is made
+_TICK, _WRAP = 1.0, 3.0
+_RING_AT8 = 8          # the ring's start in float64s (64 bytes of header before it)
+_HEAD_N = 36           # a tick record's head, float64s
+
+
+def kinds_key(kinds) -> float:
+    """The key of a poll's row kinds, in order (each kind 0-3 a base-5 digit, plus one):
+    what :func:`tap_tick_nb` computes; -1 for more than :data:`KEY_ROWS` rows."""
+    if len(kinds) > KEY_ROWS:
+        return -1.0
+    key, p = 0.0, 1.0
+    for k in kinds:
+        key += (float(k) + 1.0) * p
+        p *= 5.0
+    return key
+
+
+def kinds_of_key(key: float) -> tuple:
+    """The row kinds (floats 0-3, in order) of a :func:`kinds_key`."""
+    out, k = [], int(key)
+    while k:
+        out.append(float(k % 5 - 1))
+        k //= 5
+    return tuple(out)
+
+
+def new_tap(ticks: int, rows_per_tick: int, on: bool = True) -> tuple:
+    """A tap's arrays (the driver's loop takes them): the per-tick block (``ticks``,
+    :data:`TAP_WIDTH`), the rows (``ticks * rows_per_tick``, 8: room for every row a tick may
+    have) and its state (on, rows used). ``on`` False: a tap that keeps nothing (an
+    unrecorded run's, the same types for the one compiled loop)."""
+    state = np.zeros(2)
+    state[0] = 1.0 if on else 0.0
+    if not on:
+        return np.zeros((1, TAP_WIDTH)), np.zeros((1, 8)), state
+    # (np.empty: pages the kernel gives as they are first written)
+    return np.empty((ticks, TAP_WIDTH)), np.empty((ticks * rows_per_tick, 8)), state
+
+
+#: the tap of an unrecorded run: keeps nothing
+NO_TAP = new_tap(1, 1, on=False)
+
+
+@njit(cache=True)
+def tap_tick_nb(tap, j, t, ek, rows, m, tau):  # pragma: no cover - compiled
+    """Tick ``j`` of a stretch kept in the tap (the module docstring): its time ``t``, its rows
+    ``rows[:m]``, the tick record's numbers from the engine's kit ``ek`` as its quiet tick left
+    them and the thrust ``tau`` (4) it sent. Nothing when the tap is off (``NO_TAP``)."""
+    block, trows, state = tap
+    if state[0] == 0.0:
+        return
+    if j == 0:
+        state[1] = 0.0
+    at = int(state[1])
+    r = block[j]
+    r[T_T] = t
+    r[T_AT] = at
+    r[T_M] = m
+    key, p = 0.0, 1.0
+    for i in range(m):
+        trows[at + i, :] = rows[i, :]
+        key += (rows[i, 0] + 1.0) * p
+        p *= 5.0
+    r[T_KEY] = key if m <= KEY_ROWS else -1.0
+    state[1] = at + m
+    st, ke = ek[0], ek[8]
+    r[T_COUNTS] = ke[K_N_DVL]
+    r[T_COUNTS + 1] = ke[K_N_GYRO]
+    r[T_COUNTS + 2] = ke[K_N_ATT]
+    r[T_COUNTS + 3] = ke[K_N_DEPTH]
+    for i in range(13):
+        r[T_EST + i] = st[_X + i]
+    r[T_VALID] = 1.0 if st[_CODE] == 0.0 else 0.0
+    for i in range(4):
+        r[T_TAU + i] = tau[i]
+    r[T_ERR] = ke[K_E_X]
+    r[T_ERR + 1] = math.degrees(ke[K_E_PSI])
+    r[T_ERR + 2] = ke[K_E_Z]
+    r[T_ERR + 3] = ke[K_E_YDOT]
+
+
+@njit(cache=True)
+def _sample_fields(mem, b, row) -> int:  # pragma: no cover - compiled
+    """A row's sample's fields into ``mem[b:]`` as the ring holds its class's
+    (:data:`KIND_FIELDS`; an invalid DVL's velocity and altitude NaN, as its sample has them).
+    Returns how many."""
+    kind = row[0]
+    if kind == KIND_DVL:
+        mem[b] = row[1]
+        if row[6] != 0.0:
+            mem[b + 1], mem[b + 2], mem[b + 3], mem[b + 4], mem[b + 5] = row[2], row[3], row[4], 1.0, row[5]
+        else:
+            nan = math.nan
+            mem[b + 1], mem[b + 2], mem[b + 3], mem[b + 4], mem[b + 5] = nan, nan, nan, 0.0, nan
+        return 6
+    if kind == KIND_GYRO:
+        mem[b], mem[b + 1], mem[b + 2] = row[1], row[2], 1.0
+        return 3
+    if kind == KIND_ATT:
+        mem[b], mem[b + 1], mem[b + 2], mem[b + 3] = row[1], row[2], row[3], row[4]
+        return 4
+    mem[b], mem[b + 1] = row[1], row[2]
+    return 2
+
+
+@njit(cache=True)
+def ring_rows_nb(mem, head, limit, size, block, trows, i0, j, keys, nums, nfields, mode,
+                 ekeys, armed, bare_first, out):  # pragma: no cover - compiled
+    """The tap's ticks ``i0`` to ``j - 1`` into the ring (``mem``: the shared memory as
+    float64, the ring of ``size`` bytes after its header), from byte ``head`` on, no record
+    past ``limit`` (the child's tail + ``size``): each one ``_TICK`` record (the tick's
+    numbers: code, t, the mode's name ``mode``, the errors' keys' ``ekeys``, the 5 counts, the
+    estimate, tau, the errors, none None; then its poll: the classes' name ``nums[i]`` of its
+    key ``keys[i]``, t, ``armed`` and each row's sample's fields), a wrap mark where one would
+    run past the ring's end (never split). ``bare_first``: tick ``i0``'s poll is recorded
+    already (the tick alone: no poll, classes -1). Stops at a tick whose key is not among
+    ``keys`` (or -1) or that has no room: ``out`` = (the next tick to write, the head, why: 0
+    all written, 1 its key, 2 its room, and its record's bytes)."""
+    mask = size - 1
+    for i in range(i0, j):
+        r = block[i]
+        key = r[T_KEY]
+        bare = bare_first and i == i0
+        num, nf = -1.0, 0
+        if not bare:
+            found = False
+            for q in range(keys.shape[0]):
+                if keys[q] == key:
+                    num, nf = nums[q], nfields[q]
+                    found = True
+                    break
+            if not found or key < 0.0:
+                out[0], out[1], out[2], out[3] = i, head, 1, 0
+                return
+        need = 8 * (_HEAD_N + nf)
+        off = head & mask
+        skip = size - off if off + need > size else 0
+        if head + skip + need > limit:
+            out[0], out[1], out[2], out[3] = i, head, 2, need
+            return
+        if skip:
+            mem[_RING_AT8 + off // 8] = _WRAP
+            head += skip
+            off = 0
+        b = _RING_AT8 + off // 8
+        t = r[T_T]
+        mem[b] = _TICK
+        mem[b + 1] = t
+        mem[b + 2] = mode
+        mem[b + 3] = ekeys
+        for q in range(4):
+            mem[b + 4 + q] = r[T_COUNTS + q]
+        mem[b + 8] = 0.0           # (the sonar's count: a stretch's tick has no frame)
+        mem[b + 9] = 1.0           # (an estimate)
+        for q in range(14):
+            mem[b + 10 + q] = r[T_EST + q]
+        for q in range(4):
+            mem[b + 24 + q] = r[T_TAU + q]
+            mem[b + 28 + q] = r[T_ERR + q]
+        mem[b + 32] = 0.0          # (no error None)
+        if bare:
+            mem[b + 33], mem[b + 34], mem[b + 35] = -1.0, 0.0, 0.0
+        else:
+            mem[b + 33], mem[b + 34], mem[b + 35] = num, t, armed
+            at, m = int(r[T_AT]), int(r[T_M])
+            c = b + _HEAD_N
+            for q in range(m):
+                c += _sample_fields(mem, c, trows[at + q])
+        head += need
+    out[0], out[1], out[2], out[3] = j, head, 0, 0
+
+
+class StretchTap:
+    """The lockstep recorder's side of a recorded run's stretches (the module docstring):
+    ``arrays`` for the driver's compiled loop (:func:`tap_tick_nb`), and the calls the driver
+    makes at a stretch's end (:meth:`ticks`) and at a tick its engine kit breaks
+    (:meth:`poll`, :meth:`tick_of`). Made by ``ProcessRecorder.stretch_tap``; while
+    :attr:`open` the engine hands out kits with the recorder on (``Engine._kit_inputs_hold``:
+    the recorder's ``stretch_tap_open``)."""
+
+    def __init__(self, recorder, ticks: int, rows_per_tick: int) -> None:
+        from core.recording import process as P
+        # (the ring's layout, as core.recording.process writes and reads it)
+        assert (P._TICK, P._WRAP, P._RING_AT, P._TICK_HEAD.size) == (_TICK, _WRAP, 8 * _RING_AT8,
+                                                                    8 * _HEAD_N)
+        self.rec = recorder
+        self.arrays = new_tap(ticks, rows_per_tick)
+        self._mem = np.frombuffer(recorder._ring, dtype=np.float64)
+        self._keys: dict = {}      # a kinds' key -> (its classes' name, the fields' count)
+        self._out = np.zeros(4, dtype=np.int64)
+        self._tab = (np.zeros(0), np.zeros(0), np.zeros(0, dtype=np.int64))
+        self._P = P
+
+    def close(self) -> None:
+        """The tap done (the run's end): the ring's view let go (the recorder closes it)."""
+        self._mem = None
+
+    def _table(self, block: np.ndarray, j: int) -> tuple:
+        """The kinds' keys of ticks ``[:j]`` with their classes' names (new ones named: told
+        to the child through the pipe in their place, before the ticks that use them)."""
+        rec, keys = self.rec, self._keys
+        new = False
+        for key in set(block[:j, T_KEY].tolist()):
+            if key in keys or key < 0.0:
+                continue
+            kinds = kinds_of_key(key)
+            classes = tuple(KIND_CLASSES[k] for k in kinds)
+            sig = rec._sigs.get(classes, 0)
+            if sig == 0:
+                sig = rec._signature(classes)
+            keys[key] = (sig[0], sum(KIND_FIELDS[k] for k in kinds))
+            new = True
+        if new or self._tab[0].shape[0] != len(keys):
+            ks = list(keys)
+            self._tab = (np.array(ks, dtype=np.float64), np.array([keys[k][0] for k in ks]),
+                         np.array([keys[k][1] for k in ks], dtype=np.int64))
+        return self._tab
+
+    def ticks(self, j: int, mode: str, armed: bool) -> None:
+        """The stretch's ``j`` ticks kept by :func:`tap_tick_nb` into the ring after what the
+        recorder holds (its list written first), as the per-tick path's polls and ticks; the
+        child told when the recorder's hand-over is due (``HAND_OVER_TICKS``, ``HAND_OVER_S``).
+        ``mode``: the engine's (a stretch changes none); ``armed``: the link's."""
+        rec, P = self.rec, self._P
+        if rec._stopped:   # (as _write_ring counts them: a poll and a tick each)
+            rec._dropped_loop += 2 * j
+            return
+        if rec._pend:
+            rec._write_ring()
+        if rec._filling is not None:
+            rec._filling.join()
+            rec._filling = None
+        names = rec._names
+        m = names.get(mode)
+        if m is None:
+            m = rec._name(mode)
+        ek = names.get(ERROR_KEYS)
+        if ek is None:
+            ek = rec._name(ERROR_KEYS)
+        block, trows, _ = self.arrays
+        keys, nums, nf = self._table(block, j)
+        out, mem = self._out, self._mem
+        a = 1.0 if armed else 0.0
+        i, bare = 0, False
+        while i < j:
+            ring_rows_nb(mem, rec._head, rec._limit, P.RING_BYTES, block, trows, i, j, keys,
+                         nums, nf, m, ek, a, bare, out)
+            i, rec._head, why, need = out.tolist()
+            bare = False
+            if why == 2:   # no room: the child's tail read again, waited for (never dropped)
+                if rec._room(need) < 0:   # (the recording stopped)
+                    rec._dropped_loop += 2 * (j - i)
+                    return
+            elif why == 1:  # a poll the ring's key cannot say: the per-tick tap's way
+                r = block[i]
+                at, n = int(r[T_AT]), int(r[T_M])
+                rec._pend.append((samples_of_rows(trows[at:at + n], n), armed, float(r[T_T])))
+                rec._write_ring()
+                bare = True
+        if j >= P.HAND_OVER_TICKS or P._perf_counter() - rec._handed >= P.HAND_OVER_S:
+            rec._hand_over()
+
+    def poll(self, rows: np.ndarray, m: int, ek: tuple, armed: bool) -> None:
+        """The poll of a tick the engine's kit broke (its rows ``rows[:m]``, its time the
+        kit's), kept as the tap keeps a poll, before the tick's Python part records anything."""
+        self.rec._pend.append((samples_of_rows(rows, m), armed, float(ek[8][K_T])))
+
+    def tick_of(self, engine) -> None:
+        """The tick record of a tick finished compiled after its Python health check, from the
+        engine's objects (``Engine.end_stretch`` made them), as ``Engine.tick`` hands it over."""
+        tau = engine.tau.tolist()
+        self.rec.write_tick(engine.t, (engine.mode, engine._tick_samples, engine.estimate, tau,
+                                       engine.errors), engine.tick_record)

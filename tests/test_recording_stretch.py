@@ -1,0 +1,152 @@
+"""A recorded lockstep run in stretches (core.recording.stretch_tap): the recording is the
+per-tick run's, message for message.
+
+paper-waves (its current and waves) with a DVL lock loss of the campaign's kinds, at image
+fidelity (a recording needs the images), flown recorded twice, ``stretch=False`` (every tick
+the per-tick path, the tap's poll and the engine's ``write_tick``) and ``stretch=True`` (the
+quiet ticks compiled, recorded from the kits' arrays), and once more in stretches with a ring
+too small for a second of the run (the loop waits for the child, and frames go through the
+pipe). The files are read with the mcap package's reader: the same messages on the same
+topics in the same order, byte for byte but the wall-clock fields; the stretched recording
+replays exactly; the recorder's counters are the same.
+"""
+from __future__ import annotations
+
+import re
+
+import pytest
+from mcap.reader import make_reader
+
+import core.recording.process as P
+import sim.stretch as stretch_mod
+from core.engine import Engine
+from core.recording import EngineRecorder
+from core.recording.stretch_tap import kinds_key, kinds_of_key
+from sim.experiments.run import run_scenario
+from sim.scenario import BUILTINS, build, load_scenario, parse_scenario
+from tools.replay import load_inputs, replay
+
+SECONDS = 20.0
+#: paper-waves with a DVL lock loss (sim.faults' ``dvl_lock_loss``, a kind of the campaign's
+#: draw) from 3 s for 1.5 s
+SCENARIO = BUILTINS["paper-waves"] + """
+[[faults]]
+kind = "dvl_lock_loss"
+start_s = 3.0
+duration_s = 1.5
+rearm_after_s = 1.0
+"""
+#: the wall-clock fields of a message (a log message's stamp, the clock's anchor, the file's
+#: path, the fix's compute time) and the recorder's own status topic (the child's counters as
+#: it goes): not compared
+WALL = re.compile(rb'"timestamp":\{"sec":\d+,"nsec":\d+\}|"wall_ns":\d+|"file":"[^"]*"'
+                  rb'|"compute_ms":[-0-9.e+]+')
+STATUS_TOPIC = "/sonarservo/recorder"
+
+
+def _messages(path) -> list:
+    """(topic, log time from the first message's, data without its wall-clock fields) per
+    message, in the file's order, but the recorder's status messages (as many as the child's
+    wall time made)."""
+    out = []
+    with open(path, "rb") as f:
+        for _, channel, m in make_reader(f).iter_messages(log_time_order=False):
+            out.append((channel.topic, m.log_time, WALL.sub(b"", bytes(m.data))))
+    t0 = out[0][1]
+    return [(topic, t - t0, data) for topic, t, data in out if topic != STATUS_TOPIC]
+
+
+def _fly(path, stretch: bool, monkeypatch=None, ring_bytes: int | None = None) -> tuple:
+    """The recorded run; its summary and the recorder's counters at its end."""
+    made = []
+    init = P.ProcessRecorder.__init__
+
+    def keep(self, *a, **kw):
+        init(self, *a, **kw)
+        made.append(self)
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(P.ProcessRecorder, "__init__", keep)
+        if ring_bytes is not None:
+            mp.setattr(P, "RING_BYTES", ring_bytes)
+        s = run_scenario(parse_scenario(SCENARIO, "waves-dvl-loss", "test"), 1, SECONDS,
+                         record=str(path), keep_series=False, stretch=stretch)["summary"]
+    return s, made[-1].status(), made[-1].ring_waits
+
+
+@pytest.fixture(scope="module")
+def flown(tmp_path_factory):
+    d = tmp_path_factory.mktemp("recorded")
+    runs = {}
+    for name, stretch, ring in (("per_tick", False, None), ("stretched", True, None),
+                                ("small_ring", True, 1 << 16)):
+        path = d / f"{name}.mcap"
+        summary, status, waits = _fly(path, stretch, ring_bytes=ring)
+        with open(path, "rb") as f:
+            n_status = sum(1 for _, ch, _ in make_reader(f).iter_messages() if ch.topic == STATUS_TOPIC)
+        runs[name] = {"path": path, "summary": summary, "status": status, "waits": waits,
+                      "messages": _messages(path), "status_messages": n_status}
+    return runs
+
+
+def test_stretched_run_really_ran_in_stretches_through_its_fault(flown):
+    st = flown["stretched"]["summary"]["stretch"]
+    assert st["share"] > 0.15 and st["stretches"] >= 10, st   # (image fidelity: captures break them)
+    assert st["python_ticks"].get("fault", 0) >= 50, st   # (the DVL's loss: per tick)
+    assert flown["per_tick"]["summary"]["stretch"]["share"] == 0.0
+
+
+@pytest.mark.parametrize("run", ["stretched", "small_ring"])
+def test_stretched_recording_is_the_per_tick_ones_message_for_message(flown, run):
+    a, b = flown["per_tick"]["messages"], flown[run]["messages"]
+    assert [m[0] for m in a] == [m[0] for m in b]       # the same topics in the same order
+    differ = [i for i, (x, y) in enumerate(zip(a, b)) if x != y]
+    assert differ == [], (f"{len(differ)} messages differ, the first: {a[differ[0]][:2]} "
+                          f"{a[differ[0]][2][:200]!r} != {b[differ[0]][2][:200]!r}")
+    ticks = sum(1 for m in a if m[0] == "/sonarservo/tick")
+    assert ticks == int(SECONDS * 50)
+
+
+def test_small_ring_made_the_loop_wait_for_the_child(flown):
+    assert flown["small_ring"]["waits"] > 0
+    assert flown["stretched"]["waits"] == 0
+
+
+def test_recorder_counters_the_same_with_stretches(flown):
+    # (the messages counted but the recorder's own status messages: the file's others)
+    keys = ("frames", "frames_dropped", "records_dropped", "messages_lost", "failure")
+    a = {k: flown["per_tick"]["status"][k] for k in keys}
+    for run in ("per_tick", "stretched", "small_ring"):
+        status = flown[run]["status"]
+        assert status["messages"] - flown[run]["status_messages"] == len(flown["per_tick"]["messages"])
+        assert {k: status[k] for k in keys} == a
+    assert a["records_dropped"] == 0 and a["failure"] is None and a["frames"] > 0
+
+
+def test_stretched_recording_replays_exactly(flown):
+    rep = replay(load_inputs(flown["stretched"]["path"]))
+    assert rep["exact"], rep["differences"]
+
+
+def test_kinds_key_names_each_poll_of_rows_by_its_kinds_in_order():
+    assert kinds_of_key(kinds_key((1.0, 2.0, 0.0, 3.0))) == (1.0, 2.0, 0.0, 3.0)
+    assert kinds_key((1.0, 2.0)) != kinds_key((2.0, 1.0))
+    assert kinds_key((0.0,) * 23) == -1.0     # (longer than a key holds: the per-tick way)
+
+
+def test_a_recorder_that_cannot_tap_stretches_gets_every_tick_one_by_one():
+    """A recorder that needs every tick's objects (an in-memory EngineRecorder: no stretch
+    tap) has every tick in its records: no stretch, the per-tick path whole."""
+    class Kept(EngineRecorder):
+        def __init__(self):
+            self.kinds = []
+
+        def write(self, kind, t, payload=None):
+            self.kinds.append(kind)
+    _, link, cfg = build(load_scenario("paper-calm"), 3, fidelity="fix")
+    kept = Kept()
+    eng = Engine(link, cfg, recorder=kept)
+    eng.command({"op": "arm"})
+    st = stretch_mod.StretchStats()
+    n = stretch_mod.run_lockstep(eng, link, 3.0, stretch=True, stats=st)
+    assert st.stretched == 0 and st.python == {"no stretch": n}
+    assert kept.kinds.count("tick") == n == 150
