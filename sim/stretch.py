@@ -12,7 +12,8 @@ three compiled calls on arrays, with no Python object made:
     the run's record of the tick (t, the estimate, tau, the state) into the stretch's block
 
 and the Python objects (samples, the estimate, stats, the run's records) are made at the
-stretch's end (``SimLink.note_stretch``, ``Engine.end_stretch``, the run's ``on_stretch``).
+stretch's end (``SimLink.note_stretch``, ``Engine.end_stretch``, the run's ``on_stretch``:
+the stretch's records block as arrays and the fixes taken in it).
 
 **The contract** (docs/PERFORMANCE.md "The stretch (session 13)"): every kit call either
 completes its tick exactly as the Python path would, or returns a code and the Python path
@@ -24,19 +25,26 @@ the timing ones and every series value are then those of the per-tick path
 (tests/test_stretch_run.py runs both).
 
 A stretch's length is bounded before it starts, in Python, by the events known ahead: the
-simulator's (``SimLink.stretch_bound``: the next sonar capture or delivery, a fault's next
-change), the run's (``on_tick.stretch_room``: the schedule's next item, the block flush, the
-series' end) and the run's end. The engine's events known ahead (the health check at 4 Hz,
-the calm's ``until``) do not bound it: its compiled tick checks them itself and breaks there
-(the health check: ``BREAK_HEALTH``, "engine 6", after its intake and estimate, which are done
-compiled; ``Engine.finish_tick`` runs the check in Python and the tick goes on compiled; the
-calm's end or a watch failing: ``BREAK_CALM``, "engine 3", the ladder on in Python): cheaper
-than a whole per-tick tick (paper-calm at fix fidelity: 0.289 against 0.316 s CPU for 60 s). A stretch is used only where it is exact: the kits say None (an
-ident, an open tuning segment, ...) and a run whose ``on_tick`` cannot take a stretch's
-records gets none. A recorded run stretches when its recorder taps stretches (the lockstep
-recorder, ``ProcessRecorder.stretch_tap``: its ticks recorded from the kits' arrays,
-:mod:`core.recording.stretch_tap`, the file the per-tick run's); with any other recorder
-every tick runs per tick.
+simulator's (``SimLink.stretch_bound``: a fault's next change; at image fidelity the next sonar
+capture or delivery, which its Python renders and detects), the run's
+(``on_tick.stretch_room``: the schedule's next item, the block flush, the series' end),
+:data:`STRETCH_MAX` and the run's end. The events inside it do not end it; the kits go on
+through them (:func:`_event_tick`): the engine's compiled tick breaks at its 4 Hz health check
+(``BREAK_HEALTH``, "engine 6", after its intake and estimate) and at a sonar detection the
+simulator's kit delivered in the period (``BREAK_FIX``, "engine 7", after its law: the
+fix-level sonar's capture and delivery are the kit's own, ``sim.simulator``), the simulator's
+kit is ended (``SimLink.note_stretch``: the link's counts up to date), the event's work is done
+in Python alone (``Engine.stretch_health``; ``Engine.stretch_fix`` on the detection the kit
+delivered, ``Simulator.stretch_detection``), and when it is quiet (no link problem; the fix
+taken with no alert, no mode change) the tick goes on compiled from there, its command sent into
+a fresh simulator kit, the engine's kit kept. Not quiet: that tick is finished in Python and the
+stretch ends before it. The calm's end or a watch failing (``BREAK_CALM``, "engine 3") and the
+other stages end it too (``Engine.finish_tick``, the ladder on in Python). A stretch is used
+only where it is exact: the kits say None (an ident, an open tuning segment, ...) and a run
+whose ``on_tick`` cannot take a stretch's records gets none. A recorded run stretches when its
+recorder taps stretches (the lockstep recorder, ``ProcessRecorder.stretch_tap``: its ticks
+recorded from the kits' arrays, :mod:`core.recording.stretch_tap`, the file the per-tick
+run's); with any other recorder every tick runs per tick.
 
 The switch: ``SONARSERVO_STRETCH=0`` in the environment (or ``stretch=False``) runs the
 per-tick path, :func:`core.clock.run_lockstep`, unchanged.
@@ -51,10 +59,11 @@ import numpy as np
 from numba import njit
 
 from core.clock import run_lockstep as run_per_tick
-from core.engine.stretch import BREAK_HEALTH, K_T, quiet_tick_nb, stretch_enabled
+from core.engine.stretch import (BREAK_FIX, BREAK_HEALTH, K_T, fix_due_nb, quiet_tick_nb,
+                                 stretch_enabled)
 from core.link import make_safe
 from core.recording.stretch_tap import NO_TAP, tap_tick_nb
-from sim.simulator import SK_BUF, kit_time_nb, send_tau_nb, sim_tick_nb
+from sim.simulator import SK_BUF, kit_detection_nb, kit_time_nb, send_tau_nb, sim_tick_nb
 
 #: the longest stretch, ticks (its records' block; the run's block flush bounds it too:
 #: sim.experiments.run.ROW_BLOCK, the same 30 s at 50 Hz)
@@ -85,7 +94,9 @@ class StretchStats:
     or first tick is this tick; "fault": a fault is on or its re-arm window open; "break": a
     stretch's tick a kit gave back, finished in Python). ``breaks`` counts those by the kit's
     code ("engine 3": core.engine.stretch.BREAK_CALM, the calm's end or a watch failing;
-    "engine 6": BREAK_HEALTH, the 4 Hz health check; "engine 5": BREAK_LAW, a saturated axis; "sim -1": sim.simulator.SIM_SONAR ...; "send": the command
+    "engine 6": BREAK_HEALTH, the 4 Hz health check, and "engine 7": BREAK_FIX, a sonar
+    detection delivered, each gone on through where quiet (:func:`_event_tick`); "engine 5":
+    BREAK_LAW, a saturated axis; "sim -1": sim.simulator.SIM_SONAR ...; "send": the command
     the simulator's send_tau_nb refused)."""
 
     ticks: int = 0
@@ -117,6 +128,11 @@ class _Kits:
         self.ok = hasattr(engine, "stretch_kit") and hasattr(link, "stretch_kit")
         self.quiet_tick_nb, self.sim_tick_nb, self.send_tau_nb = quiet_tick_nb, sim_tick_nb, send_tau_nb
         self.kit_time_nb = kit_time_nb
+        #: the detection the simulator's kit delivered in its last period (its numbers; the
+        #: object: ``detection``) and the engine's kit told of it (the tick then breaks at
+        #: BREAK_FIX after its law); None: kits that deliver none (tests' kits of Python)
+        self.kit_detection_nb, self.fix_due_nb = kit_detection_nb, fix_due_nb
+        self.detection = getattr(getattr(link, "sim", None), "stretch_detection", None)
         self.loop = stretch_loop_nb
         #: a recorded run's recorder tap (core.recording.stretch_tap.StretchTap), or None
         self.tap = None
@@ -171,6 +187,8 @@ def stretch_loop_nb(sk, ek, rows, bound, tau, rec, sp, recs, out, tap):  # pragm
         if m < 0:
             out[0], out[1], out[2] = j, m, 0
             return
+        if kit_detection_nb(sk).shape[0]:   # (a detection delivered: BREAK_FIX after the law)
+            fix_due_nb(ek)
         t = kit_time_nb(sk)
         c = quiet_tick_nb(ek, rows, m, t, tau, rec)
         if c != 0:
@@ -192,12 +210,15 @@ def _python_loop(kits: _Kits, sk: Any, ek: Any, rows: np.ndarray, bound: int, ta
     functions: tests/test_stretch_run.py)."""
     sim_tick_nb, quiet_tick_nb, send_tau_nb, now = (kits.sim_tick_nb, kits.quiet_tick_nb,
                                                     kits.send_tau_nb, kits.kit_time_nb)
+    delivered, fix_due = kits.kit_detection_nb, kits.fix_due_nb
     record = _record.py_func
     for j in range(bound):
         m = sim_tick_nb(sk, rows)
         if m < 0:
             out[:3] = (j, m, 0)
             return
+        if delivered is not None and delivered(sk).shape[0]:
+            fix_due(ek)
         t = now(sk)
         c = quiet_tick_nb(ek, rows, m, t, tau, rec)
         if c:
@@ -223,36 +244,55 @@ def _event_tick(engine: Any, link: Any, kits: _Kits, sk: Any, ek: Any, code: int
                 rows: np.ndarray, m: int, tau: np.ndarray, rec: np.ndarray, sp: np.ndarray,
                 r: np.ndarray, state: np.ndarray, period: float, left: int) -> tuple:
     """A stretch's tick the engine's kit broke at an event the kits go on through: its 4 Hz
-    link-health check (``BREAK_HEALTH``). The simulator's kit is ended first
-    (``SimLink.note_stretch``: its Python state, the link's counts up to date with the
-    stretch's rows, as the check and any Python send need them); then the event's work alone
-    in Python (``Engine.stretch_health``); when it finds nothing, the quiet tick again on the same
-    rows and time (it goes on compiled from where it broke), its record written into ``r``
-    (:func:`_record`) and its command sent into a fresh simulator kit (``SimLink.stretch_kit``
-    for the ``left`` periods after it; :func:`send_tau_nb`), the engine's kit kept: no
-    ``Engine.end_stretch``, no Python object made. Returns ``(outcome, sk)``: :data:`EV_ON`
-    and the fresh kit (the stretch goes on with it); :data:`EV_SENT` (no fresh kit, or
-    ``left`` 0, or the kit refused the command: it went through the link; the tick's record
-    written, the stretch ends after it); :data:`EV_PYTHON` (the event's work found a problem and
-    finished the tick in Python, or the resumed tick stopped at a later stage,
-    ``Engine.finish_tick``: the stretch ends before it)."""
+    link-health check (``BREAK_HEALTH``) or a sonar detection the simulator's kit delivered
+    in its period (``BREAK_FIX``). The detection is taken from the simulator's kit
+    (``Simulator.stretch_detection``: the object the per-tick poll hands over) and the kit
+    ended (``SimLink.note_stretch``: the simulator's Python state and the link's counts up to
+    date with the stretch's rows, as the check and any Python send need them); then the
+    event's work alone in Python (``Engine.stretch_health``, ``Engine.stretch_fix``; a health
+    check's tick that also delivered goes on to its fix); when it is quiet, the quiet tick
+    again on the same rows and time (it goes on compiled from where it broke), its record
+    written into ``r`` (:func:`_record`) and its command sent into a fresh simulator kit
+    (``SimLink.stretch_kit`` for the ``left`` periods after it; :func:`send_tau_nb`), the
+    engine's kit kept: no ``Engine.end_stretch``, no Python object made but the fix's. (A
+    recorded run: the tick's record from the engine's objects, ``StretchTap.tick_of``.)
+
+    Returns ``(outcome, sk, fixed)``: :data:`EV_ON` and the fresh kit (the stretch goes on
+    with it); :data:`EV_SENT` (no fresh kit, or ``left`` 0, or the kit refused the command:
+    it went through the link; the tick's record written, the stretch ends after it);
+    :data:`EV_PYTHON` (the event's work was not quiet and finished the tick in Python, or the
+    resumed tick stopped at a later stage, ``Engine.finish_tick``: the stretch ends before
+    it). ``fixed``: whether the tick's fix was taken inside the stretch."""
+    detection = kits.detection
+    det = detection(sk) if detection is not None else None   # (before the kit's end)
     link.note_stretch(sk)
-    if not engine.stretch_health(rows, m):
-        return EV_PYTHON, None
-    t = float(ek[8][K_T])
-    c = kits.quiet_tick_nb(ek, rows, m, t, tau, rec)
-    if c:
-        engine.finish_tick(c, rows, m)
-        return EV_PYTHON, None
+    fixed = False
+    while True:
+        if code == BREAK_HEALTH:
+            ok = (engine.stretch_health(rows, m, det) if det is not None
+                  else engine.stretch_health(rows, m))
+        else:
+            ok, fixed = engine.stretch_fix(det, rows, m), True
+        if not ok:
+            return EV_PYTHON, None, False
+        t = float(ek[8][K_T])
+        c = kits.quiet_tick_nb(ek, rows, m, t, tau, rec)
+        if c == BREAK_FIX and not fixed:   # (the health check's tick delivered: its fix next)
+            code = c
+            continue
+        if c:
+            _finish(engine, c, rows, m, None if fixed else det)
+            return EV_PYTHON, None, False
+        break
     tap = kits.tap
     if tap is not None:   # (a recorded run: the tick's record from the engine's objects, its
         engine.end_stretch()   # poll kept before the event's work: the kit stays the stretch's)
         tap.tick_of(engine)
     record = _record.py_func
-    nk = link.stretch_kit(period, left) if left > 0 else None
+    nk = link.stretch_kit(period, left, deliver=True) if left > 0 else None
     if nk is not None and kits.send_tau_nb(nk, tau) == 0:
         record(r, t, rec, sp, state)
-        return EV_ON, nk
+        return EV_ON, nk, fixed
     if nk is not None:      # (the kit refused the command: the link's Python takes it)
         link.note_stretch(nk)
     engine.end_stretch()
@@ -261,7 +301,16 @@ def _event_tick(engine: Any, link: Any, kits: _Kits, sk: Any, ek: Any, code: int
     except Exception as exc:  # (as Engine.tick's send)
         engine._link_error(f"send_tau failed: {exc}")
     record(r, t, rec, sp, state)
-    return EV_SENT, None
+    return EV_SENT, None, fixed
+
+
+def _finish(engine: Any, code: int, rows: np.ndarray, m: int, det: Any) -> None:
+    """``Engine.finish_tick`` of a tick the engine's kit broke with ``code``, handed the
+    detection its period delivered (None: none)."""
+    if det is None:
+        engine.finish_tick(code, rows, m)
+    else:
+        engine.finish_tick(code, rows, m, det)
 
 
 def run_lockstep(engine: Any, simlink: Any, duration: float,
@@ -308,8 +357,9 @@ def run_lockstep(engine: Any, simlink: Any, duration: float,
     return n
 
 
-#: StretchStats.breaks' key of the 4 Hz health check (core.engine.stretch.BREAK_HEALTH)
-_HEALTH_KEY = f"engine {BREAK_HEALTH}"
+#: StretchStats.breaks' keys of the events a stretch goes on through (the 4 Hz health check,
+#: a sonar detection delivered: core.engine.stretch.BREAK_HEALTH, BREAK_FIX)
+_EVENT_KEYS = {BREAK_HEALTH: f"engine {BREAK_HEALTH}", BREAK_FIX: f"engine {BREAK_FIX}"}
 
 #: whether this process's compiled loop was loaded (:attr:`StretchStats.warm_s`)
 _LOOP_LOADED: list = []
@@ -319,7 +369,7 @@ def _run(engine: Any, link: Any, kits: _Kits, n: int, period: float,
          on_tick: Any, st: StretchStats) -> None:
     """The loop: stretches where the kits and the run allow, the per-tick path between."""
     advance, tick = link.advance, engine.tick
-    loop = kits.loop
+    loop, detection = kits.loop, kits.detection
     room_of = on_tick.stretch_room if on_tick is not None else None
     on_stretch = on_tick.on_stretch if on_tick is not None else None
     state = link.sim.state_view
@@ -363,7 +413,7 @@ def _run(engine: Any, link: Any, kits: _Kits, n: int, period: float,
             per_tick("run" if room == 0 else "fault")
             k += 1
             continue
-        bound = min(room, STRETCH_MAX, int(link.stretch_bound(period)))
+        bound = min(room, STRETCH_MAX, int(link.stretch_bound(period, deliver=True)))
         if bound < 1:
             refused("sim bound")
             k += 1
@@ -374,7 +424,7 @@ def _run(engine: Any, link: Any, kits: _Kits, n: int, period: float,
             idle = 0                   # (the simulator's bound allowed one)
             k += 1
             continue
-        sk = link.stretch_kit(period, bound)
+        sk = link.stretch_kit(period, bound, deliver=True)
         if sk is None:
             refused("sim kit")
             k += 1
@@ -386,6 +436,7 @@ def _run(engine: Any, link: Any, kits: _Kits, n: int, period: float,
             st.warm_s += time.perf_counter() - w0
             st.warm_cpu_s += time.process_time() - c0
         done = 0          # the stretch's ticks done, their records recs[:done]
+        fixes = []        # the fixes taken in it (on_stretch's)
         while True:       # (again after each event the kits go on through: _event_tick)
             if loop is not None:
                 loop(sk, ek, rows, bound - done, tau, rec, sp, recs[done:], out, taps)
@@ -399,32 +450,38 @@ def _run(engine: Any, link: Any, kits: _Kits, n: int, period: float,
                     tap.ticks(j, engine.mode, engine.link.armed)
                 if 0 < code < SEND_BROKE:
                     tap.poll(rows, m, ek, engine.link.armed)
-            if code != BREAK_HEALTH:
+            if code != BREAK_HEALTH and (code != BREAK_FIX or tap is not None):
                 break
-            breaks[_HEALTH_KEY] = breaks.get(_HEALTH_KEY, 0) + 1
-            ev, sk = _event_tick(engine, link, kits, sk, ek, code, rows, m, tau, rec, sp,
-                                 recs[done], state, period, bound - done - 1)
+            key = _EVENT_KEYS[code]
+            breaks[key] = breaks.get(key, 0) + 1
+            ev, sk, fixed = _event_tick(engine, link, kits, sk, ek, code, rows, m, tau, rec, sp,
+                                        recs[done], state, period, bound - done - 1)
             if ev == EV_PYTHON:
                 break
+            if fixed:   # (the run checks the fix as on_tick would: its tick's row, the counts)
+                fixes.append((done, engine.last_fix, engine.fixes_accepted, engine.frame_id))
             done += 1
             if ev == EV_SENT:
                 code = 0
                 break
         idle = 0
+        det = None
         if sk is not None:
+            if 0 < code < SEND_BROKE and detection is not None:   # (the tick's, for finish_tick)
+                det = detection(sk)
             link.note_stretch(sk)     # the simulator's Python state and the link's health
         if done:                      # the quiet ticks' objects: the engine's and the run's
             if code <= 0 or code == SEND_BROKE:   # (Engine.finish_tick ends it itself first)
                 engine.end_stretch()
             if on_stretch is not None:
-                on_stretch(recs[:done])
+                on_stretch(recs[:done], fixes)
             st.stretches += 1
             st.stretched += done
             k += done
         if code == 0:
             continue
-        if code == BREAK_HEALTH:      # (its work, or a later stage, done in Python: _event_tick)
-            if on_tick is not None:
+        if sk is None and 0 < code < SEND_BROKE:   # (its work, or a later stage, done in
+            if on_tick is not None:                # Python: _event_tick)
                 on_tick(engine)
             python["break"] = python.get("break", 0) + 1
             k += 1
@@ -440,7 +497,7 @@ def _run(engine: Any, link: Any, kits: _Kits, n: int, period: float,
             except Exception as exc:  # (as Engine.tick's send)
                 engine._link_error(f"send_tau failed: {exc}")
         else:                         # the engine stopped at a stage: Python finishes the tick
-            engine.finish_tick(code, rows, m)
+            _finish(engine, code, rows, m, det)
             if on_tick is not None:
                 on_tick(engine)
             python["break"] = python.get("break", 0) + 1

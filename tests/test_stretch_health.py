@@ -24,11 +24,11 @@ import pytest
 
 from core.engine import Engine
 from core.engine.state import snapshot
-from core.engine.stretch import BREAK_HEALTH, quiet_tick_nb
+from core.engine.stretch import BREAK_HEALTH, fix_due_nb, quiet_tick_nb
 from sim.faults import parse_faults
 from sim.link import SimLink
 from sim.scenario import build, load_scenario
-from sim.simulator import kit_time_nb, send_tau_nb, sim_tick_nb
+from sim.simulator import kit_detection_nb, kit_time_nb, send_tau_nb, sim_tick_nb
 
 #: the stretch loop's own code: the tick finished inside it (no break to hand on)
 _DONE = 1 << 20
@@ -89,19 +89,24 @@ def fly(faults: list, seconds: float, how: str, scenario: str = "paper-calm",
             python_tick(k)
             k += 1
             continue
-        bound = min(n - k, int(link.stretch_bound(period)))
+        bound = min(n - k, int(link.stretch_bound(period, deliver=True)))
         ek = eng.stretch_kit() if bound >= 1 else None
-        sk = link.stretch_kit(period, bound) if ek is not None else None
+        sk = link.stretch_kit(period, bound, deliver=True) if ek is not None else None
         if sk is None:
             python_tick(k)
             k += 1
             continue
         code = m = j = 0
+        det = None
         while j < bound:
             m = sim_tick_nb(sk, rows)
             if m < 0:
                 code = m
                 break
+            det = None     # (a detection the kit delivered: the engine's kit told, its object)
+            if kit_detection_nb(sk).shape[0]:
+                det = link.sim.stretch_detection(sk)
+                fix_due_nb(ek)
             t = kit_time_nb(sk)
             c = quiet_tick_nb(ek, rows, m, t, tau, rec)
             if c == BREAK_HEALTH and how == "resume":
@@ -109,21 +114,21 @@ def fly(faults: list, seconds: float, how: str, scenario: str = "paper-calm",
                 link.note_stretch(sk)
                 sk = None
                 checks.append(t)
-                if not eng.stretch_health(rows, m):   # a link problem: finished in Python
+                if not eng.stretch_health(rows, m, det):   # a link problem: finished in Python
                     counts["problem"] += 1
                     taus[k + j] = eng.tau
                     seen(k + j)
                     j, code = j + 1, _DONE
                     break
                 c = quiet_tick_nb(ek, rows, m, t, tau, rec)   # the tick goes on compiled
-                if c:
-                    eng.finish_tick(c, rows, m)
+                if c:   # (a later stage, or the tick's fix: finished in Python)
+                    eng.finish_tick(c, rows, m, det)
                     taus[k + j] = eng.tau
                     seen(k + j)
                     j, code = j + 1, _DONE
                     break
                 left = bound - j - 1
-                sk = link.stretch_kit(period, left) if left >= 1 else None
+                sk = link.stretch_kit(period, left, deliver=True) if left >= 1 else None
                 if sk is None:   # the command through the link's Python
                     eng.end_stretch()
                     link.send_tau(eng.tau)
@@ -144,7 +149,7 @@ def fly(faults: list, seconds: float, how: str, scenario: str = "paper-calm",
         link.note_stretch(sk)
         if code > 0:
             counts["health" if code == BREAK_HEALTH else "break"] += 1
-            eng.finish_tick(code, rows, m)
+            eng.finish_tick(code, rows, m, det)
             taus[k] = eng.tau
             seen(k)
             k += 1

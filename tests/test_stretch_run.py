@@ -129,10 +129,12 @@ class _AlwaysBreaks:
 
     def __init__(self, engine, link):
         self.ok, self.loop = True, None
+        self.detection = self.kit_detection_nb = self.fix_due_nb = None   # (no sonar's kit)
+        self.tap = None
         self.calls = 0
         engine.stretch_kit = lambda: "EK"
-        link.stretch_kit = lambda period, periods: "SK"
-        link.stretch_bound = lambda period: 10 ** 6
+        link.stretch_kit = lambda period, periods, deliver=False: "SK"
+        link.stretch_bound = lambda period, deliver=False: 10 ** 6
         link.note_stretch = lambda sk: None
         self.kit_time_nb = lambda sk: link.now()
 
@@ -196,12 +198,14 @@ class _PythonKits:
 
     def __init__(self, engine, link):
         self.ok, self.loop = True, None
+        self.detection = self.kit_detection_nb = self.fix_due_nb = None   # (link.advance's)
+        self.tap = None
         period = engine.config.period_s
         engine.stretch_kit = lambda: "EK"
         engine.end_stretch = lambda: None
         engine.finish_tick = lambda code, rows, m: None
-        link.stretch_kit = lambda period, periods: "SK"
-        link.stretch_bound = lambda p: 37            # (not a divisor of the block's 500)
+        link.stretch_kit = lambda period, periods, deliver=False: "SK"
+        link.stretch_bound = lambda p, deliver=False: 37   # (not a divisor of the block's 1500)
         link.note_stretch = lambda sk: None
         self.kit_time_nb = lambda sk: link.now()
 
@@ -259,7 +263,8 @@ def test_refused_stretches_asked_seldom(monkeypatch):
     """After IDLE_TICKS refusals in a row a stretch is asked for once every IDLE_TICKS ticks."""
     from sim.link import SimLink
     asked = []
-    monkeypatch.setattr(SimLink, "stretch_bound", lambda self, period: asked.append(1) or 0)
+    monkeypatch.setattr(SimLink, "stretch_bound",
+                        lambda self, period, deliver=False: asked.append(1) or 0)
     s = run_scenario(load_scenario("paper-calm"), 3, 10.0, keep_series=False, fidelity="fix",
                      stretch=True)["summary"]
     n = s["ticks"] - 1                  # (the run's first tick: no bound asked)
@@ -305,7 +310,10 @@ def test_health_checks_inside_stretches_alert_a_stale_sonar_as_the_per_tick_path
         assert repr(got[3][part]) == repr(ref[3][part]), part
     st = got[4]
     assert st.breaks.get("engine 6", 0) > 20          # the health checks inside stretches ...
-    assert st.python.get("break", 0) < 5              # ... gone on compiled, not per tick
+    # ... gone on compiled, not per tick (those per tick: the pings captured in the
+    # blackout, which the simulator's kit gives back, "sim -1", and a few ladder stages)
+    assert st.python.get("break", 0) - st.breaks.get("sim -1", 0) < 5
+    assert st.breaks.get("engine 7", 0) >= 5         # fixes taken inside stretches
 
 
 def test_the_compiled_loop_is_loaded_once_a_process_outside_the_runs_timing():
