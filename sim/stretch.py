@@ -33,12 +33,12 @@ through them (:func:`_event_tick`): the engine's compiled tick breaks at its 4 H
 (``BREAK_HEALTH``, "engine 6", after its intake and estimate) and at a sonar detection the
 simulator's kit delivered in the period (``BREAK_FIX``, "engine 7", after its law: the
 fix-level sonar's capture and delivery are the kit's own, ``sim.simulator``), the simulator's
-kit is ended (``SimLink.note_stretch``: the link's counts up to date), the event's work is done
-in Python alone (``Engine.stretch_health``; ``Engine.stretch_fix`` on the detection the kit
-delivered, ``Simulator.stretch_detection``), and when it is quiet (no link problem; the fix
-taken with no alert, no mode change) the tick goes on compiled from there, its command sent into
-a fresh simulator kit, the engine's kit kept. Not quiet: that tick is finished in Python and the
-stretch ends before it. The calm's end or a watch failing (``BREAK_CALM``, "engine 3") and the
+kit's log is counted (``SimLink.count_now``: the link's counts up to date, the kit going on),
+the event's work is done in Python alone (``Engine.stretch_health``; ``Engine.stretch_fix`` on
+the detection the kit delivered, ``Simulator.stretch_detection``), and when it is quiet (no
+link problem; the fix taken with no alert, no mode change) the tick goes on compiled from there,
+its command sent into the same simulator kit: both kits kept. Not quiet: that tick is finished
+in Python and the stretch ends before it. The calm's end or a watch failing (``BREAK_CALM``, "engine 3") and the
 other stages end it too (``Engine.finish_tick``, the ladder on in Python). A stretch is used
 only where it is exact: the kits say None (an ident, an open tuning segment, ...) and a run
 whose ``on_tick`` cannot take a stretch's records gets none. A recorded run stretches when its
@@ -233,39 +233,48 @@ def _python_loop(kits: _Kits, sk: Any, ek: Any, rows: np.ndarray, bound: int, ta
     out[:3] = (bound, 0, 0)
 
 
-#: :func:`_event_tick`'s outcomes: the tick done compiled and its command in the fresh kit
-#: (the stretch goes on); done compiled but its command sent through the link (the stretch
-#: ends after it: no fresh kit, or its bound reached); finished in Python (the stretch ends
-#: before it: the run's ``on_tick`` is then the caller's)
-EV_ON, EV_SENT, EV_PYTHON = range(3)
+#: :func:`_event_tick`'s outcomes: the tick done compiled and its command in the simulator's
+#: kit (the stretch goes on); done compiled but its command refused by the kit (the link's
+#: Python takes it: the stretch ends after the tick, as at SEND_BROKE); finished in Python (the
+#: stretch ends before it: the run's ``on_tick`` is then the caller's)
+EV_ON, EV_REFUSED, EV_PYTHON = range(3)
 
 
 def _event_tick(engine: Any, link: Any, kits: _Kits, sk: Any, ek: Any, code: int,
                 rows: np.ndarray, m: int, tau: np.ndarray, rec: np.ndarray, sp: np.ndarray,
-                r: np.ndarray, state: np.ndarray, period: float, left: int) -> tuple:
+                r: np.ndarray, state: np.ndarray) -> tuple:
     """A stretch's tick the engine's kit broke at an event the kits go on through: its 4 Hz
     link-health check (``BREAK_HEALTH``) or a sonar detection the simulator's kit delivered
     in its period (``BREAK_FIX``). The detection is taken from the simulator's kit
-    (``Simulator.stretch_detection``: the object the per-tick poll hands over) and the kit
-    ended (``SimLink.note_stretch``: the simulator's Python state and the link's counts up to
-    date with the stretch's rows, as the check and any Python send need them); then the
+    (``Simulator.stretch_detection``: the object the per-tick poll hands over) and the link's
+    counts brought up to date with the kit going on (``SimLink.count_now``: the kit's log
+    counted, the simulator's tick counter the kit's, as the check reads them); then the
     event's work alone in Python (``Engine.stretch_health``, ``Engine.stretch_fix``; a health
     check's tick that also delivered goes on to its fix); when it is quiet, the quiet tick
     again on the same rows and time (it goes on compiled from where it broke), its record
-    written into ``r`` (:func:`_record`) and its command sent into a fresh simulator kit
-    (``SimLink.stretch_kit`` for the ``left`` periods after it; :func:`send_tau_nb`), the
-    engine's kit kept: no ``Engine.end_stretch``, no Python object made but the fix's. (A
-    recorded run: the tick's record from the engine's objects, ``StretchTap.tick_of``.)
+    written into ``r`` (:func:`_record`) and its command sent into the same simulator kit
+    (:func:`send_tau_nb`): both kits kept, no ``Engine.end_stretch``, no Python object made
+    but the fix's. (A recorded run: the tick's record from the engine's objects,
+    ``StretchTap.tick_of``.)
 
-    Returns ``(outcome, sk, fixed)``: :data:`EV_ON` and the fresh kit (the stretch goes on
-    with it); :data:`EV_SENT` (no fresh kit, or ``left`` 0, or the kit refused the command:
-    it went through the link; the tick's record written, the stretch ends after it);
-    :data:`EV_PYTHON` (the event's work was not quiet and finished the tick in Python, or the
-    resumed tick stopped at a later stage, ``Engine.finish_tick``: the stretch ends before
-    it). ``fixed``: whether the tick's fix was taken inside the stretch."""
+    Not quiet, the engine finishes the tick in Python, its command through ``link.send_tau``
+    with the simulator's kit not yet ended: the same as after ``SimLink.note_stretch``, since
+    the command waits in the simulator's command array either way (``Simulator.set_tau`` and
+    :func:`send_tau_nb` hold it by one rule, ``hold_command_nb``), its time is the kit's
+    (``count_now`` put the tick counter) and is counted after the kit's log (counted by
+    ``count_now``), and the rest of what ``note_stretch`` puts back (the sensors' and the
+    sonar's Python state, the contact flag) no part of the engine's tick reads; the kit is
+    ended right after it.
+
+    Returns ``(outcome, fixed)``: :data:`EV_ON` (the stretch goes on); :data:`EV_REFUSED`
+    (the kit refused the command: the tick's record written, its command the caller's to
+    send through the link, the stretch ending after it); :data:`EV_PYTHON` (the event's work
+    was not quiet and finished the tick in Python, or the resumed tick stopped at a later
+    stage, ``Engine.finish_tick``: the simulator's kit ended, the stretch ends before the
+    tick). ``fixed``: whether the tick's fix was taken inside the stretch."""
     detection = kits.detection
-    det = detection(sk) if detection is not None else None   # (before the kit's end)
-    link.note_stretch(sk)
+    det = detection(sk) if detection is not None else None
+    link.count_now(sk)
     fixed = False
     while True:
         if code == BREAK_HEALTH:
@@ -274,34 +283,26 @@ def _event_tick(engine: Any, link: Any, kits: _Kits, sk: Any, ek: Any, code: int
         else:
             ok, fixed = engine.stretch_fix(det, rows, m), True
         if not ok:
-            return EV_PYTHON, None, False
+            link.note_stretch(sk)
+            return EV_PYTHON, False
         t = float(ek[8][K_T])
         c = kits.quiet_tick_nb(ek, rows, m, t, tau, rec)
         if c == BREAK_FIX and not fixed:   # (the health check's tick delivered: its fix next)
             code = c
             continue
         if c:
+            link.note_stretch(sk)
             _finish(engine, c, rows, m, None if fixed else det)
-            return EV_PYTHON, None, False
+            return EV_PYTHON, False
         break
     tap = kits.tap
     if tap is not None:   # (a recorded run: the tick's record from the engine's objects, its
         engine.end_stretch()   # poll kept before the event's work: the kit stays the stretch's)
         tap.tick_of(engine)
-    record = _record.py_func
-    nk = link.stretch_kit(period, left, deliver=True) if left > 0 else None
-    if nk is not None and kits.send_tau_nb(nk, tau) == 0:
-        record(r, t, rec, sp, state)
-        return EV_ON, nk, fixed
-    if nk is not None:      # (the kit refused the command: the link's Python takes it)
-        link.note_stretch(nk)
-    engine.end_stretch()
-    try:
-        link.send_tau(engine.tau)
-    except Exception as exc:  # (as Engine.tick's send)
-        engine._link_error(f"send_tau failed: {exc}")
-    record(r, t, rec, sp, state)
-    return EV_SENT, None, fixed
+    _record.py_func(r, t, rec, sp, state)
+    if kits.send_tau_nb(sk, tau) == 0:
+        return EV_ON, fixed
+    return EV_REFUSED, fixed
 
 
 def _finish(engine: Any, code: int, rows: np.ndarray, m: int, det: Any) -> None:
@@ -454,15 +455,16 @@ def _run(engine: Any, link: Any, kits: _Kits, n: int, period: float,
                 break
             key = _EVENT_KEYS[code]
             breaks[key] = breaks.get(key, 0) + 1
-            ev, sk, fixed = _event_tick(engine, link, kits, sk, ek, code, rows, m, tau, rec, sp,
-                                        recs[done], state, period, bound - done - 1)
+            ev, fixed = _event_tick(engine, link, kits, sk, ek, code, rows, m, tau, rec, sp,
+                                    recs[done], state)
             if ev == EV_PYTHON:
+                sk = None         # (its kit ended)
                 break
             if fixed:   # (the run checks the fix as on_tick would: its tick's row, the counts)
                 fixes.append((done, engine.last_fix, engine.fixes_accepted, engine.frame_id))
             done += 1
-            if ev == EV_SENT:
-                code = 0
+            if ev == EV_REFUSED:
+                code = SEND_BROKE
                 break
         idle = 0
         det = None
