@@ -12,8 +12,10 @@ replays exactly; the recorder's counters are the same.
 """
 from __future__ import annotations
 
+import dataclasses
 import re
 
+import numpy as np
 import pytest
 from mcap.reader import make_reader
 
@@ -150,3 +152,27 @@ def test_a_recorder_that_cannot_tap_stretches_gets_every_tick_one_by_one():
     n = stretch_mod.run_lockstep(eng, link, 3.0, stretch=True, stats=st)
     assert st.stretched == 0 and st.python == {"no stretch": n}
     assert kept.kinds.count("tick") == n == 150
+
+
+def test_the_taps_quick_health_check_says_true_only_when_health_would_record_nothing(tmp_path):
+    """The engine's 4 Hz check asks the link's ``health_ok`` first; through the recorder's tap
+    it is True only when ``health()`` would find every device good AND record nothing: after
+    a recorded stale DVL row the next good health must be read (and recorded) the long way."""
+    _, link, cfg = build(load_scenario("paper-calm"), 3, fidelity="fix")
+    rec = P.ProcessRecorder(tmp_path / "h.mcap")
+    try:
+        tap = rec.tap(link)
+        for _ in range(50):
+            link.advance(cfg.period_s)
+            link.poll()
+            link.send_tau(np.zeros(4))
+        h = link.health()
+        rec.health(link.now(), {**h, "dvl": dataclasses.replace(h["dvl"], stale=True)})
+        assert link.health_ok() is True             # every device fresh now ...
+        assert tap.health_ok() is False             # ... but the recorder has a change to record
+        assert not any(h.stale for h in tap.health().values())   # (recorded: all good)
+        assert tap.health_ok() is True              # nothing to record: the quick way
+        rec._status = {**rec._status, "failure": "recording stopped: test"}
+        assert tap.health_ok() is False             # the recorder's own row stale: the long way
+    finally:
+        rec.close()

@@ -36,6 +36,12 @@ about half the loop's speed. Its pages are made (the kernel copying zeros into t
 thread of the recorder's: :func:`_fill`) while the engine is built and warmed, before the
 loop first writes them: each would otherwise cost the loop a page fault.
 
+A run in stretches (:mod:`sim.stretch`: its quiet ticks compiled, no poll nor tick object
+made) is recorded by the tap of the stretch (:meth:`ProcessRecorder.stretch_tap`,
+:mod:`core.recording.stretch_tap`): the driver's compiled loop keeps each tick's numbers and
+the stretch's end writes them into the ring as the same rows (a tick and its poll) the
+per-tick path writes, in their place after what the recorder holds: the same file.
+
 The child writes each batch as it comes, in its one thread (:attr:`McapRecorder.threaded`
 False), and tells the parent back, through a second pipe, which frames it wrote and its
 counters (``status``, the ``recorder`` health row), at least every 0.25 s and at the close.
@@ -910,6 +916,29 @@ class _Tap(TapLink):
     def _time(self) -> float:
         eng = self._rec._engine
         return eng.t if eng is not None else self._link.now()
+
+    _good_key: Any = None   # the recorder's last health key when it was every device's good one
+
+    def health_ok(self) -> bool | None:
+        """The engine's quick health check (``Watchdog._link_problem``) through the tap: True
+        only when :meth:`health` would find nothing and record nothing: the link's own
+        ``health_ok()`` True (every device fresh, connected, no detail: the key
+        ``(name, False, True, "")`` of each), the health the recorder last recorded that same
+        key (so it records none now) and the recorder's row fresh (no failure). Else False
+        (or None: a link without it), and the watchdog reads :meth:`health` as before."""
+        quick = getattr(self._link, "health_ok", None)
+        if quick is None:
+            return None
+        ok = quick()
+        if ok is not True:
+            return ok
+        rec = self._rec
+        key = rec._health_key
+        if key is not self._good_key:
+            if not key or not all(s is False and c is True and d == "" for _, s, c, d in key):
+                return False
+            self._good_key = key
+        return rec.failure is None
 
     def poll(self) -> list:
         """The link's samples, kept as they are for the next hand-over
