@@ -295,8 +295,7 @@ def run_lockstep(engine: Any, simlink: Any, duration: float,
     period = engine.config.period_s
     n = int(round(duration / period))
     st = stats if stats is not None else StretchStats()
-    if recorder is not None:
-        kits.tap = recorder.stretch_tap(STRETCH_MAX, ROWS_PER_TICK)
+    kits.tap = recorder.stretch_tap(STRETCH_MAX, ROWS_PER_TICK) if recorder is not None else None
     try:
         _run(engine, simlink, kits, n, period, on_tick, st)
     except BaseException:

@@ -38,11 +38,12 @@ start_s = 3.0
 duration_s = 1.5
 rearm_after_s = 1.0
 """
-#: the wall-clock fields of a message (a log message's stamp, the clock's anchor, the file's
-#: path, the fix's compute time) and the recorder's own status topic (the child's counters as
-#: it goes): not compared
+#: the wall-clock fields of a message (a log message's stamp and its line, the message's
+#: number in the file, which counts the recorder's status messages before it; the clock's
+#: anchor, the file's path, the fix's compute time) and the recorder's own status topic (the
+#: child's counters as its wall time goes): not compared
 WALL = re.compile(rb'"timestamp":\{"sec":\d+,"nsec":\d+\}|"wall_ns":\d+|"file":"[^"]*"'
-                  rb'|"compute_ms":[-0-9.e+]+')
+                  rb'|"line":\d+|"compute_ms":[-0-9.e+]+')
 STATUS_TOPIC = "/sonarservo/recorder"
 
 
