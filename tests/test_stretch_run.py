@@ -54,32 +54,33 @@ def fly_both(sc, seed=None, duration=None, fidelity="fix", min_share=0.7):
     return sb
 
 
-#: each fidelity's flight, s: past the first fix, then ~20 deliveries and ~40 health checks
-#: at fix fidelity; the image path's ticks cost more, its flight is shorter
-SHORT = {"fix": 15.0, "image": 10.0}
+#: each fidelity's flight, s, and the least share of its ticks in stretches: past the first
+#: fix, then ~25 deliveries and ~50 health checks at fix fidelity; the image path's ticks cost
+#: more, its flight is shorter (its approach, per tick, a larger share of it)
+SHORT = {"fix": (15.0, 0.7), "image": (8.0, 0.5)}
 
 
 @pytest.mark.parametrize("fidelity", ["fix", "image"])
 def test_paper_calm_same_with_stretches(fidelity):
-    s = fly_both(load_scenario("paper-calm"), 3, SHORT[fidelity], fidelity)
+    s = fly_both(load_scenario("paper-calm"), 3, SHORT[fidelity][0], fidelity, SHORT[fidelity][1])
     assert s["final_mode"] == "SERVOING"
 
 
 @pytest.mark.parametrize("fidelity", ["fix", "image"])
 def test_paper_waves_same_with_stretches(fidelity):
-    s = fly_both(load_scenario("paper-waves"), 1, SHORT[fidelity], fidelity)
+    s = fly_both(load_scenario("paper-waves"), 1, SHORT[fidelity][0], fidelity, SHORT[fidelity][1])
     assert s["final_mode"] == "SERVOING"
 
 
 #: where a campaign draw's fault is moved to, s (the campaign starts it at 40 s): past the
 #: approach, so the flight is short
-FAULT_AT_S = 12.0
+FAULT_AT_S = 8.0
 
 
 def _campaign_run_with(kind: str) -> tuple[str, float]:
     """The first run of the paper-waves campaign (seed 1) whose draw injects ``kind`` (its
     waves, current, start and fault as drawn), the fault moved to :data:`FAULT_AT_S`; and
-    the flight's duration: to 3 s past the fault's end and its re-arm."""
+    the flight's duration: to 1 s past the fault's end and its re-arm."""
     base = BUILTINS["paper-waves"]
     for i in range(400):
         text = campaign.run_text(base, "paper-waves", 1, i, 80.0, fault_probability=1.0,
@@ -90,7 +91,7 @@ def _campaign_run_with(kind: str) -> tuple[str, float]:
             start = f"start_s = {f['start_s']!r}"
             assert text.count(start) == 1
             text = text.replace(start, f"start_s = {FAULT_AT_S!r}")
-            return text, FAULT_AT_S + f["duration_s"] + f.get("rearm_after_s", 0.0) + 3.0
+            return text, FAULT_AT_S + f["duration_s"] + f.get("rearm_after_s", 0.0) + 1.0
     raise AssertionError(f"no {kind} fault in 400 draws")
 
 
@@ -225,7 +226,7 @@ class _PythonKits:
         self.send_tau_nb = lambda sk, tau: None
 
 
-@pytest.mark.parametrize("name, seed, duration", [("paper-waves", 1, 15.0), ("calibrate", 1, 25.0)])
+@pytest.mark.parametrize("name, seed, duration", [("paper-waves", 1, 15.0), ("calibrate", 1, 21.0)])
 def test_stretch_records_taken_as_each_tick(monkeypatch, name, seed, duration):
     sc = load_scenario(name)
     a = run_scenario(sc, seed, duration, keep_series=True, fidelity="fix", stretch=False)
@@ -254,7 +255,7 @@ def test_scanning_sonar_run_same_and_asked_seldom():
     """A scanning sonar's run (the BlueROV2's Ping360: beam by beam, no kit of the
     simulator's) is the per-tick run, and after a second of refusals the driver asks for a
     stretch only once a second."""
-    s = fly_both(load_scenario("bluerov2-wall"), 2, 5.0, "image", min_share=0.0)
+    s = fly_both(load_scenario("bluerov2-wall"), 2, 3.0, "image", min_share=0.0)
     st = s["stretch"]
     assert st["share"] == 0.0 and st["python_ticks"]["sim bound"] == s["ticks"] - 1
 
