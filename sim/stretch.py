@@ -12,7 +12,8 @@ three compiled calls on arrays, with no Python object made:
     the run's record of the tick (t, the estimate, tau, the state) into the stretch's block
 
 and the Python objects (samples, the estimate, stats, the run's records) are made at the
-stretch's end (``SimLink.note_stretch``, ``Engine.end_stretch``, the run's ``on_stretch``).
+stretch's end (``SimLink.note_stretch``, ``Engine.end_stretch``, the run's ``on_stretch``:
+the stretch's records block as arrays and the fixes taken in it).
 
 **The contract** (docs/PERFORMANCE.md "The stretch (session 13)"): every kit call either
 completes its tick exactly as the Python path would, or returns a code and the Python path
@@ -24,16 +25,26 @@ the timing ones and every series value are then those of the per-tick path
 (tests/test_stretch_run.py runs both).
 
 A stretch's length is bounded before it starts, in Python, by the events known ahead: the
-simulator's (``SimLink.stretch_bound``: the next sonar capture or delivery, a fault's next
-change), the run's (``on_tick.stretch_room``: the schedule's next item, the block flush, the
-series' end) and the run's end. The engine's events known ahead (the health check at 4 Hz,
-the calm's ``until``) do not bound it: its compiled tick checks them itself and breaks there
-(the health check: ``BREAK_HEALTH``, "engine 6", after its intake and estimate, which are done
-compiled; ``Engine.finish_tick`` runs the check in Python and the tick goes on compiled; the
-calm's end or a watch failing: ``BREAK_CALM``, "engine 3", the ladder on in Python): cheaper
-than a whole per-tick tick (paper-calm at fix fidelity: 0.289 against 0.316 s CPU for 60 s). A stretch is used only where it is exact: the kits say None (a
-recorder, an ident, an open tuning segment, ...) and a run whose ``on_tick`` cannot take a
-stretch's records gets none.
+simulator's (``SimLink.stretch_bound``: a fault's next change; at image fidelity the next sonar
+capture or delivery, which its Python renders and detects), the run's
+(``on_tick.stretch_room``: the schedule's next item, the block flush, the series' end),
+:data:`STRETCH_MAX` and the run's end. The events inside it do not end it; the kits go on
+through them (:func:`_event_tick`): the engine's compiled tick breaks at its 4 Hz health check
+(``BREAK_HEALTH``, "engine 6", after its intake and estimate) and at a sonar detection the
+simulator's kit delivered in the period (``BREAK_FIX``, "engine 7", after its law: the
+fix-level sonar's capture and delivery are the kit's own, ``sim.simulator``), the simulator's
+kit's log is counted (``SimLink.count_now``: the link's counts up to date, the kit going on),
+the event's work is done in Python alone (``Engine.stretch_health``; ``Engine.stretch_fix`` on
+the detection the kit delivered, ``Simulator.stretch_detection``), and when it is quiet (no
+link problem; the fix taken with no alert, no mode change) the tick goes on compiled from there,
+its command sent into the same simulator kit: both kits kept. Not quiet: that tick is finished
+in Python and the stretch ends before it. The calm's end or a watch failing (``BREAK_CALM``, "engine 3") and the
+other stages end it too (``Engine.finish_tick``, the ladder on in Python). A stretch is used
+only where it is exact: the kits say None (an ident, an open tuning segment, ...) and a run
+whose ``on_tick`` cannot take a stretch's records gets none. A recorded run stretches when its
+recorder taps stretches (the lockstep recorder, ``ProcessRecorder.stretch_tap``: its ticks
+recorded from the kits' arrays, :mod:`core.recording.stretch_tap`, the file the per-tick
+run's); with any other recorder every tick runs per tick.
 
 The switch: ``SONARSERVO_STRETCH=0`` in the environment (or ``stretch=False``) runs the
 per-tick path, :func:`core.clock.run_lockstep`, unchanged.
@@ -48,12 +59,15 @@ import numpy as np
 from numba import njit
 
 from core.clock import run_lockstep as run_per_tick
-from core.engine.stretch import BREAK_HEALTH, K_T, quiet_tick_nb, stretch_enabled
+from core.engine.stretch import (BREAK_FIX, BREAK_HEALTH, K_T, fix_due_nb, quiet_tick_nb,
+                                 stretch_enabled)
 from core.link import make_safe
-from sim.simulator import SK_BUF, kit_time_nb, send_tau_nb, sim_tick_nb
+from core.recording.stretch_tap import NO_TAP, tap_tick_nb
+from sim.simulator import SK_BUF, kit_detection_nb, kit_time_nb, send_tau_nb, sim_tick_nb
 
-#: the longest stretch, ticks (its records' block; the run's block flush bounds it too)
-STRETCH_MAX = 500
+#: the longest stretch, ticks (its records' block; the run's block flush bounds it too:
+#: sim.experiments.run.ROW_BLOCK, the same 30 s at 50 Hz)
+STRETCH_MAX = 1500
 #: a stretch tick's record: the floats the run's ``on_tick`` puts a tick (sim.experiments.run:
 #: the engine's values in its ENGINE_COLUMNS' order, then the simulator's state eta, nu), the
 #: setpoint's four the run's (``on_tick.stretch_room(engine, sp)`` writes them)
@@ -80,7 +94,9 @@ class StretchStats:
     or first tick is this tick; "fault": a fault is on or its re-arm window open; "break": a
     stretch's tick a kit gave back, finished in Python). ``breaks`` counts those by the kit's
     code ("engine 3": core.engine.stretch.BREAK_CALM, the calm's end or a watch failing;
-    "engine 6": BREAK_HEALTH, the 4 Hz health check; "engine 5": BREAK_LAW, a saturated axis; "sim -1": sim.simulator.SIM_SONAR ...; "send": the command
+    "engine 6": BREAK_HEALTH, the 4 Hz health check, and "engine 7": BREAK_FIX, a sonar
+    detection delivered, each gone on through where quiet (:func:`_event_tick`); "engine 5":
+    BREAK_LAW, a saturated axis; "sim -1": sim.simulator.SIM_SONAR ...; "send": the command
     the simulator's send_tau_nb refused)."""
 
     ticks: int = 0
@@ -112,7 +128,14 @@ class _Kits:
         self.ok = hasattr(engine, "stretch_kit") and hasattr(link, "stretch_kit")
         self.quiet_tick_nb, self.sim_tick_nb, self.send_tau_nb = quiet_tick_nb, sim_tick_nb, send_tau_nb
         self.kit_time_nb = kit_time_nb
+        #: the detection the simulator's kit delivered in its last period (its numbers; the
+        #: object: ``detection``) and the engine's kit told of it (the tick then breaks at
+        #: BREAK_FIX after its law); None: kits that deliver none (tests' kits of Python)
+        self.kit_detection_nb, self.fix_due_nb = kit_detection_nb, fix_due_nb
+        self.detection = getattr(getattr(link, "sim", None), "stretch_detection", None)
         self.loop = stretch_loop_nb
+        #: a recorded run's recorder tap (core.recording.stretch_tap.StretchTap), or None
+        self.tap = None
 
 
 #: the outcome of a stretch's loop (``out``, int64): the ticks done, the code that broke it (0:
@@ -150,11 +173,12 @@ def _record(r, t, rec, sp, state):  # pragma: no cover - compiled
 
 
 @njit(cache=True)
-def stretch_loop_nb(sk, ek, rows, bound, tau, rec, sp, recs, out):  # pragma: no cover - compiled
+def stretch_loop_nb(sk, ek, rows, bound, tau, rec, sp, recs, out, tap):  # pragma: no cover - compiled
     """A stretch's ticks, at most ``bound``: per tick the simulator's period (``sim_tick_nb``),
     the engine's quiet tick from its rows (``quiet_tick_nb``) and its command (``send_tau_nb``),
     and the run's record of the tick into ``recs[j]`` (:func:`_record`: the simulator's state
-    from its kit's buffer ``sk[SK_BUF][0:12]``). Stops at the first code (``out``: :data:`OUT_TICKS`,
+    from its kit's buffer ``sk[SK_BUF][0:12]``) and, in a recorded run, the recorder's
+    (``tap``: core.recording.stretch_tap.tap_tick_nb; ``NO_TAP`` keeps nothing). Stops at the first code (``out``: :data:`OUT_TICKS`,
     :data:`OUT_CODE`, :data:`OUT_ROWS`). One call a stretch: numba calls the kits' compiled
     functions directly, their tuples of arrays unboxed once."""
     buf = sk[SK_BUF]
@@ -163,6 +187,8 @@ def stretch_loop_nb(sk, ek, rows, bound, tau, rec, sp, recs, out):  # pragma: no
         if m < 0:
             out[0], out[1], out[2] = j, m, 0
             return
+        if kit_detection_nb(sk).shape[0]:   # (a detection delivered: BREAK_FIX after the law)
+            fix_due_nb(ek)
         t = kit_time_nb(sk)
         c = quiet_tick_nb(ek, rows, m, t, tau, rec)
         if c != 0:
@@ -170,6 +196,7 @@ def stretch_loop_nb(sk, ek, rows, bound, tau, rec, sp, recs, out):  # pragma: no
             return
         s = send_tau_nb(sk, tau)
         _record(recs[j], t, rec, sp, buf)
+        tap_tick_nb(tap, j, t, ek, rows, m, tau)
         if s != 0:
             out[0], out[1], out[2] = j + 1, SEND_BROKE, 0
             return
@@ -178,17 +205,20 @@ def stretch_loop_nb(sk, ek, rows, bound, tau, rec, sp, recs, out):  # pragma: no
 
 def _python_loop(kits: _Kits, sk: Any, ek: Any, rows: np.ndarray, bound: int, tau: np.ndarray,
                  rec: np.ndarray, sp: np.ndarray, recs: np.ndarray, out: np.ndarray,
-                 state: np.ndarray) -> None:
+                 state: np.ndarray, tap: tuple = NO_TAP) -> None:
     """:func:`stretch_loop_nb`'s loop in Python over the kits' calls (a kit of Python
     functions: tests/test_stretch_run.py)."""
     sim_tick_nb, quiet_tick_nb, send_tau_nb, now = (kits.sim_tick_nb, kits.quiet_tick_nb,
                                                     kits.send_tau_nb, kits.kit_time_nb)
+    delivered, fix_due = kits.kit_detection_nb, kits.fix_due_nb
     record = _record.py_func
     for j in range(bound):
         m = sim_tick_nb(sk, rows)
         if m < 0:
             out[:3] = (j, m, 0)
             return
+        if delivered is not None and delivered(sk).shape[0]:
+            fix_due(ek)
         t = now(sk)
         c = quiet_tick_nb(ek, rows, m, t, tau, rec)
         if c:
@@ -196,40 +226,92 @@ def _python_loop(kits: _Kits, sk: Any, ek: Any, rows: np.ndarray, bound: int, ta
             return
         s = send_tau_nb(sk, tau)
         record(recs[j], t, rec, sp, state)
+        tap_tick_nb.py_func(tap, j, t, ek, rows, m, tau)
         if s:
             out[:3] = (j + 1, SEND_BROKE, 0)
             return
     out[:3] = (bound, 0, 0)
 
 
-def _health_tick(engine: Any, link: Any, ek: Any, rows: np.ndarray, m: int, tau: np.ndarray,
-                 rec: np.ndarray, sp: np.ndarray, recs: np.ndarray, state: np.ndarray,
-                 on_stretch: Any, kits: _Kits) -> bool:
-    """A tick the engine's kit broke at its 4 Hz link-health check (``BREAK_HEALTH``; the
-    link's health already up to date with the stretch's rows: ``SimLink.note_stretch``)
-    finished without a whole Python tick: the check alone (``Engine.stretch_health``); when
-    it finds nothing, the quiet tick again on the same rows and time, the stretch's objects
-    made (``Engine.end_stretch``), the command sent through the link and the tick's record
-    handed to the run (``on_stretch``): True. False when the tick was finished in Python
-    instead (a link problem: ``stretch_health`` walked the ladder; or the quiet tick stopping
-    at a later stage: ``Engine.finish_tick`` here): the run's ``on_tick`` is then the
-    caller's."""
-    if not engine.stretch_health(rows, m):
-        return False
-    t = float(ek[8][K_T])
-    code = kits.quiet_tick_nb(ek, rows, m, t, tau, rec)
-    if code:
+#: :func:`_event_tick`'s outcomes: the tick done compiled and its command in the simulator's
+#: kit (the stretch goes on); done compiled but its command refused by the kit (the link's
+#: Python takes it: the stretch ends after the tick, as at SEND_BROKE); finished in Python (the
+#: stretch ends before it: the run's ``on_tick`` is then the caller's)
+EV_ON, EV_REFUSED, EV_PYTHON = range(3)
+
+
+def _event_tick(engine: Any, link: Any, kits: _Kits, sk: Any, ek: Any, code: int,
+                rows: np.ndarray, m: int, tau: np.ndarray, rec: np.ndarray, sp: np.ndarray,
+                r: np.ndarray, state: np.ndarray) -> tuple:
+    """A stretch's tick the engine's kit broke at an event the kits go on through: its 4 Hz
+    link-health check (``BREAK_HEALTH``) or a sonar detection the simulator's kit delivered
+    in its period (``BREAK_FIX``). The detection is taken from the simulator's kit
+    (``Simulator.stretch_detection``: the object the per-tick poll hands over) and the link's
+    counts brought up to date with the kit going on (``SimLink.count_now``: the kit's log
+    counted, the simulator's tick counter the kit's, as the check reads them); then the
+    event's work alone in Python (``Engine.stretch_health``, ``Engine.stretch_fix``; a health
+    check's tick that also delivered goes on to its fix); when it is quiet, the quiet tick
+    again on the same rows and time (it goes on compiled from where it broke), its record
+    written into ``r`` (:func:`_record`) and its command sent into the same simulator kit
+    (:func:`send_tau_nb`): both kits kept, no ``Engine.end_stretch``, no Python object made
+    but the fix's. (A recorded run: the tick's record from the engine's objects,
+    ``StretchTap.tick_of``.)
+
+    Not quiet, the engine finishes the tick in Python, its command through ``link.send_tau``
+    with the simulator's kit not yet ended: the same as after ``SimLink.note_stretch``, since
+    the command waits in the simulator's command array either way (``Simulator.set_tau`` and
+    :func:`send_tau_nb` hold it by one rule, ``hold_command_nb``), its time is the kit's
+    (``count_now`` put the tick counter) and is counted after the kit's log (counted by
+    ``count_now``), and the rest of what ``note_stretch`` puts back (the sensors' and the
+    sonar's Python state, the contact flag) no part of the engine's tick reads; the kit is
+    ended right after it.
+
+    Returns ``(outcome, fixed)``: :data:`EV_ON` (the stretch goes on); :data:`EV_REFUSED`
+    (the kit refused the command: the tick's record written, its command the caller's to
+    send through the link, the stretch ending after it); :data:`EV_PYTHON` (the event's work
+    was not quiet and finished the tick in Python, or the resumed tick stopped at a later
+    stage, ``Engine.finish_tick``: the simulator's kit ended, the stretch ends before the
+    tick). ``fixed``: whether the tick's fix was taken inside the stretch."""
+    detection = kits.detection
+    det = detection(sk) if detection is not None else None
+    link.count_now(sk)
+    fixed = False
+    while True:
+        if code == BREAK_HEALTH:
+            ok = (engine.stretch_health(rows, m, det) if det is not None
+                  else engine.stretch_health(rows, m))
+        else:
+            ok, fixed = engine.stretch_fix(det, rows, m), True
+        if not ok:
+            link.note_stretch(sk)
+            return EV_PYTHON, False
+        t = float(ek[8][K_T])
+        c = kits.quiet_tick_nb(ek, rows, m, t, tau, rec)
+        if c == BREAK_FIX and not fixed:   # (the health check's tick delivered: its fix next)
+            code = c
+            continue
+        if c:
+            link.note_stretch(sk)
+            _finish(engine, c, rows, m, None if fixed else det)
+            return EV_PYTHON, False
+        break
+    tap = kits.tap
+    if tap is not None:   # (a recorded run: the tick's record from the engine's objects, its
+        engine.end_stretch()   # poll kept before the event's work: the kit stays the stretch's)
+        tap.tick_of(engine)
+    _record.py_func(r, t, rec, sp, state)
+    if kits.send_tau_nb(sk, tau) == 0:
+        return EV_ON, fixed
+    return EV_REFUSED, fixed
+
+
+def _finish(engine: Any, code: int, rows: np.ndarray, m: int, det: Any) -> None:
+    """``Engine.finish_tick`` of a tick the engine's kit broke with ``code``, handed the
+    detection its period delivered (None: none)."""
+    if det is None:
         engine.finish_tick(code, rows, m)
-        return False
-    engine.end_stretch()
-    try:
-        link.send_tau(engine.tau)
-    except Exception as exc:  # (as Engine.tick's send)
-        engine._link_error(f"send_tau failed: {exc}")
-    if on_stretch is not None:
-        _record.py_func(recs[0], t, rec, sp, state)
-        on_stretch(recs[:1])
-    return True
+    else:
+        engine.finish_tick(code, rows, m, det)
 
 
 def run_lockstep(engine: Any, simlink: Any, duration: float,
@@ -251,7 +333,8 @@ def run_lockstep(engine: Any, simlink: Any, duration: float,
         engine.stretch_on = on   # (the engine's own switch too: off, it asks for no kit)
     kits = _Kits(engine, simlink) if on else None
     hooks_ok = on_tick is None or (hasattr(on_tick, "on_stretch") and hasattr(on_tick, "stretch_room"))
-    if kits is None or not kits.ok or not hooks_ok:
+    recorder = getattr(engine, "recorder", None)   # (one that taps stretches, or every tick per tick)
+    if kits is None or not kits.ok or not hooks_ok or not (recorder is None or hasattr(recorder, "stretch_tap")):
         n = run_per_tick(engine, simlink, duration, on_tick)
         if stats is not None:
             stats.ticks += n
@@ -262,13 +345,21 @@ def run_lockstep(engine: Any, simlink: Any, duration: float,
     period = engine.config.period_s
     n = int(round(duration / period))
     st = stats if stats is not None else StretchStats()
+    kits.tap = recorder.stretch_tap(STRETCH_MAX, ROWS_PER_TICK) if recorder is not None else None
     try:
         _run(engine, simlink, kits, n, period, on_tick, st)
     except BaseException:
         make_safe(simlink)   # as the per-tick loop: no thrust command left in force
         raise
+    finally:
+        if kits.tap is not None:
+            recorder.stretch_tap_done(kits.tap)
     return n
 
+
+#: StretchStats.breaks' keys of the events a stretch goes on through (the 4 Hz health check,
+#: a sonar detection delivered: core.engine.stretch.BREAK_HEALTH, BREAK_FIX)
+_EVENT_KEYS = {BREAK_HEALTH: f"engine {BREAK_HEALTH}", BREAK_FIX: f"engine {BREAK_FIX}"}
 
 #: whether this process's compiled loop was loaded (:attr:`StretchStats.warm_s`)
 _LOOP_LOADED: list = []
@@ -278,7 +369,7 @@ def _run(engine: Any, link: Any, kits: _Kits, n: int, period: float,
          on_tick: Any, st: StretchStats) -> None:
     """The loop: stretches where the kits and the run allow, the per-tick path between."""
     advance, tick = link.advance, engine.tick
-    loop = kits.loop
+    loop, detection = kits.loop, kits.detection
     room_of = on_tick.stretch_room if on_tick is not None else None
     on_stretch = on_tick.on_stretch if on_tick is not None else None
     state = link.sim.state_view
@@ -288,6 +379,8 @@ def _run(engine: Any, link: Any, kits: _Kits, n: int, period: float,
     tau = np.zeros(4)
     rec = np.zeros(9)
     sp = np.full(4, np.nan)
+    tap = kits.tap
+    taps = tap.arrays if tap is not None else NO_TAP
     python, breaks = st.python, st.breaks
     k = 0
     idle = wait = 0     # the ticks refused in a row; those left to run without asking
@@ -320,7 +413,7 @@ def _run(engine: Any, link: Any, kits: _Kits, n: int, period: float,
             per_tick("run" if room == 0 else "fault")
             k += 1
             continue
-        bound = min(room, STRETCH_MAX, int(link.stretch_bound(period)))
+        bound = min(room, STRETCH_MAX, int(link.stretch_bound(period, deliver=True)))
         if bound < 1:
             refused("sim bound")
             k += 1
@@ -331,33 +424,68 @@ def _run(engine: Any, link: Any, kits: _Kits, n: int, period: float,
             idle = 0                   # (the simulator's bound allowed one)
             k += 1
             continue
-        sk = link.stretch_kit(period, bound)
+        sk = link.stretch_kit(period, bound, deliver=True)
         if sk is None:
             refused("sim kit")
             k += 1
             continue
-        if loop is not None:
-            if not _LOOP_LOADED:   # (a call with no tick loads the loop and its callees)
-                w0, c0 = time.perf_counter(), time.process_time()
-                loop(sk, ek, rows, 0, tau, rec, sp, recs, out)
-                _LOOP_LOADED.append(True)
-                st.warm_s += time.perf_counter() - w0
-                st.warm_cpu_s += time.process_time() - c0
-            loop(sk, ek, rows, bound, tau, rec, sp, recs, out)
-        else:
-            _python_loop(kits, sk, ek, rows, bound, tau, rec, sp, recs, out, state)
-        j, code, m = out.tolist()
+        if loop is not None and not _LOOP_LOADED:   # (a call with no tick loads the loop)
+            w0, c0 = time.perf_counter(), time.process_time()
+            loop(sk, ek, rows, 0, tau, rec, sp, recs, out, taps)
+            _LOOP_LOADED.append(True)
+            st.warm_s += time.perf_counter() - w0
+            st.warm_cpu_s += time.process_time() - c0
+        done = 0          # the stretch's ticks done, their records recs[:done]
+        fixes = []        # the fixes taken in it (on_stretch's)
+        while True:       # (again after each event the kits go on through: _event_tick)
+            if loop is not None:
+                loop(sk, ek, rows, bound - done, tau, rec, sp, recs[done:], out, taps)
+            else:
+                _python_loop(kits, sk, ek, rows, bound - done, tau, rec, sp, recs[done:], out,
+                             state, taps)
+            j, code, m = out.tolist()
+            done += j
+            if tap is not None:   # a recorded run: the ticks' polls and records, the broken
+                if j:             # one's poll (before the Python part records anything)
+                    tap.ticks(j, engine.mode, engine.link.armed)
+                if 0 < code < SEND_BROKE:
+                    tap.poll(rows, m, ek, engine.link.armed)
+            if code != BREAK_HEALTH and (code != BREAK_FIX or tap is not None):
+                break
+            key = _EVENT_KEYS[code]
+            breaks[key] = breaks.get(key, 0) + 1
+            ev, fixed = _event_tick(engine, link, kits, sk, ek, code, rows, m, tau, rec, sp,
+                                    recs[done], state)
+            if ev == EV_PYTHON:
+                sk = None         # (its kit ended)
+                break
+            if fixed:   # (the run checks the fix as on_tick would: its tick's row, the counts)
+                fixes.append((done, engine.last_fix, engine.fixes_accepted, engine.frame_id))
+            done += 1
+            if ev == EV_REFUSED:
+                code = SEND_BROKE
+                break
         idle = 0
-        link.note_stretch(sk)         # the simulator's Python state and the link's health
-        if j:                         # the quiet ticks' objects: the engine's and the run's
+        det = None
+        if sk is not None:
+            if 0 < code < SEND_BROKE and detection is not None:   # (the tick's, for finish_tick)
+                det = detection(sk)
+            link.note_stretch(sk)     # the simulator's Python state and the link's health
+        if done:                      # the quiet ticks' objects: the engine's and the run's
             if code <= 0 or code == SEND_BROKE:   # (Engine.finish_tick ends it itself first)
                 engine.end_stretch()
             if on_stretch is not None:
-                on_stretch(recs[:j])
+                on_stretch(recs[:done], fixes)
             st.stretches += 1
-            st.stretched += j
-            k += j
+            st.stretched += done
+            k += done
         if code == 0:
+            continue
+        if sk is None and 0 < code < SEND_BROKE:   # (its work, or a later stage, done in
+            if on_tick is not None:                # Python: _event_tick)
+                on_tick(engine)
+            python["break"] = python.get("break", 0) + 1
+            k += 1
             continue
         key = f"sim {code}" if code < 0 else ("send" if code == SEND_BROKE else f"engine {code}")
         breaks[key] = breaks.get(key, 0) + 1
@@ -369,17 +497,8 @@ def _run(engine: Any, link: Any, kits: _Kits, n: int, period: float,
                 link.send_tau(engine.tau)
             except Exception as exc:  # (as Engine.tick's send)
                 engine._link_error(f"send_tau failed: {exc}")
-        elif code == BREAK_HEALTH:    # the 4 Hz health check in Python, the tick on compiled
-            if _health_tick(engine, link, ek, rows, m, tau, rec, sp, recs, state, on_stretch,
-                            kits):
-                st.stretched += 1
-            else:                     # (a link problem, or a later stage: done in Python)
-                if on_tick is not None:
-                    on_tick(engine)
-                python["break"] = python.get("break", 0) + 1
-            k += 1
         else:                         # the engine stopped at a stage: Python finishes the tick
-            engine.finish_tick(code, rows, m)
+            _finish(engine, code, rows, m, det)
             if on_tick is not None:
                 on_tick(engine)
             python["break"] = python.get("break", 0) + 1

@@ -54,54 +54,74 @@ def fly_both(sc, seed=None, duration=None, fidelity="fix", min_share=0.7):
     return sb
 
 
+#: each fidelity's flight, s, and the least share of its ticks in stretches: past the first
+#: fix, then ~25 deliveries and ~50 health checks at fix fidelity; the image path's ticks cost
+#: more, its flight is shorter (its approach, per tick, a larger share of it)
+SHORT = {"fix": (15.0, 0.7), "image": (8.0, 0.5)}
+
+
 @pytest.mark.parametrize("fidelity", ["fix", "image"])
 def test_paper_calm_same_with_stretches(fidelity):
-    s = fly_both(load_scenario("paper-calm"), 3, 30.0, fidelity)
+    s = fly_both(load_scenario("paper-calm"), 3, SHORT[fidelity][0], fidelity, SHORT[fidelity][1])
     assert s["final_mode"] == "SERVOING"
 
 
 @pytest.mark.parametrize("fidelity", ["fix", "image"])
 def test_paper_waves_same_with_stretches(fidelity):
-    s = fly_both(load_scenario("paper-waves"), 1, 30.0, fidelity)
+    s = fly_both(load_scenario("paper-waves"), 1, SHORT[fidelity][0], fidelity, SHORT[fidelity][1])
     assert s["final_mode"] == "SERVOING"
 
 
-def _campaign_run_with(kind: str) -> str:
-    """The first run of the paper-waves campaign (seed 1) whose draw injects ``kind``."""
+#: where a campaign draw's fault is moved to, s (the campaign starts it at 40 s): past the
+#: approach, so the flight is short
+FAULT_AT_S = 8.0
+
+
+def _campaign_run_with(kind: str) -> tuple[str, float]:
+    """The first run of the paper-waves campaign (seed 1) whose draw injects ``kind`` (its
+    waves, current, start and fault as drawn), the fault moved to :data:`FAULT_AT_S`; and
+    the flight's duration: to 1 s past the fault's end and its re-arm."""
     base = BUILTINS["paper-waves"]
     for i in range(400):
         text = campaign.run_text(base, "paper-waves", 1, i, 80.0, fault_probability=1.0,
                                  sonar_loss_in_current=0.0)
         faults = tomllib.loads(text).get("faults", [])
         if faults and faults[-1]["kind"] == kind:
-            return text
+            f = faults[-1]
+            start = f"start_s = {f['start_s']!r}"
+            assert text.count(start) == 1
+            text = text.replace(start, f"start_s = {FAULT_AT_S!r}")
+            return text, FAULT_AT_S + f["duration_s"] + f.get("rearm_after_s", 0.0) + 1.0
     raise AssertionError(f"no {kind} fault in 400 draws")
 
 
-@pytest.mark.parametrize("kind", ["thruster", "dvl_lock_loss"])
+@pytest.mark.parametrize("kind", ["thruster", "dvl_lock_loss", "sonar_blackout", "clutter_storm"])
 def test_campaign_fault_run_same_with_stretches(kind):
-    text = _campaign_run_with(kind)
-    s = fly_both(parse_scenario(text, "run", "campaign run"), min_share=0.5)
-    assert s["faults"] is not None
-    assert s["stretch"]["python_ticks"]["fault"] >= 0.5 * 50    # (the fault's window: per tick)
+    text, duration = _campaign_run_with(kind)
+    s = fly_both(parse_scenario(text, "run", "campaign run"), duration=duration, min_share=0.3)
+    f = s["faults"]
+    if kind in ("sonar_blackout", "clutter_storm"):   # (the sonar's frames: quiet for the kits)
+        assert f["samples_dropped"] + f["frames_cluttered"] > 0, f
+    else:                                             # (the fault's window: per tick)
+        assert s["stretch"]["python_ticks"]["fault"] >= 0.5 * 50
 
 
 def test_wall_end_and_schedule_same_with_stretches():
-    """A faster wall-end (0.3 m/s along its 30 m wall): it reaches the end and holds there,
-    its schedule item (x_d 3.0 -> 2.5 m) applied on the way."""
-    text = (BUILTINS["wall-end"].replace("duration_s = 560.0", "duration_s = 80.0")
-            .replace("settle_s = 40.0", "settle_s = 10.0").replace("ydot_d = 0.05", "ydot_d = 0.3")
-            .replace("t_s = 200.0", "t_s = 15.0"))
+    """A faster, shorter wall-end (0.3 m/s along a 10 m wall): it reaches the end (at ~24 s)
+    and holds there, its schedule item (x_d 3.0 -> 2.5 m) applied on the way."""
+    text = (BUILTINS["wall-end"].replace("duration_s = 560.0", "duration_s = 28.0")
+            .replace("settle_s = 40.0", "settle_s = 8.0").replace("ydot_d = 0.05", "ydot_d = 0.3")
+            .replace("t_s = 200.0", "t_s = 8.0")) + "\n[world]\nlength_m = 10.0\n"
     s = fly_both(parse_scenario(text, "wall-end-fast", "test"), 1, min_share=0.5)
     assert "WALL END" in [m[1] for m in s["mode_changes"]]
     assert s["stretch"]["python_ticks"]["run"] >= 2    # (its first tick, its schedule item's)
 
 
 def test_calibrate_schedule_same_with_stretches():
-    """The calibrate scenario's timed setpoint and gain changes, its first 60 s."""
+    """The calibrate scenario's timed setpoint changes, its first 41 s."""
     sc = load_scenario("calibrate")
-    s = fly_both(sc, 1, 60.0)
-    assert s["ticks"] == 3000
+    s = fly_both(sc, 1, 41.0)      # (its yaw steps at 20 and 40 s)
+    assert s["ticks"] == 2050
 
 
 class _AlwaysBreaks:
@@ -110,10 +130,12 @@ class _AlwaysBreaks:
 
     def __init__(self, engine, link):
         self.ok, self.loop = True, None
+        self.detection = self.kit_detection_nb = self.fix_due_nb = None   # (no sonar's kit)
+        self.tap = None
         self.calls = 0
         engine.stretch_kit = lambda: "EK"
-        link.stretch_kit = lambda period, periods: "SK"
-        link.stretch_bound = lambda period: 10 ** 6
+        link.stretch_kit = lambda period, periods, deliver=False: "SK"
+        link.stretch_bound = lambda period, deliver=False: 10 ** 6
         link.note_stretch = lambda sk: None
         self.kit_time_nb = lambda sk: link.now()
 
@@ -177,12 +199,14 @@ class _PythonKits:
 
     def __init__(self, engine, link):
         self.ok, self.loop = True, None
+        self.detection = self.kit_detection_nb = self.fix_due_nb = None   # (link.advance's)
+        self.tap = None
         period = engine.config.period_s
         engine.stretch_kit = lambda: "EK"
         engine.end_stretch = lambda: None
         engine.finish_tick = lambda code, rows, m: None
-        link.stretch_kit = lambda period, periods: "SK"
-        link.stretch_bound = lambda p: 37            # (not a divisor of the block's 500)
+        link.stretch_kit = lambda period, periods, deliver=False: "SK"
+        link.stretch_bound = lambda p, deliver=False: 37   # (not a divisor of the block's 1500)
         link.note_stretch = lambda sk: None
         self.kit_time_nb = lambda sk: link.now()
 
@@ -202,7 +226,7 @@ class _PythonKits:
         self.send_tau_nb = lambda sk, tau: None
 
 
-@pytest.mark.parametrize("name, seed, duration", [("paper-waves", 1, 30.0), ("calibrate", 1, 60.0)])
+@pytest.mark.parametrize("name, seed, duration", [("paper-waves", 1, 15.0), ("calibrate", 1, 21.0)])
 def test_stretch_records_taken_as_each_tick(monkeypatch, name, seed, duration):
     sc = load_scenario(name)
     a = run_scenario(sc, seed, duration, keep_series=True, fidelity="fix", stretch=False)
@@ -227,18 +251,11 @@ def test_stretch_record_is_the_runs_tick_record():
     assert stretch_mod.RECORD_WIDTH == len(ENGINE_COLUMNS) + 12
 
 
-def test_recorded_run_ticks_one_by_one(tmp_path):
-    """A recorded run has every tick in its recording: no stretch (the per-tick path whole)."""
-    s = run_scenario(load_scenario("paper-calm"), 3, 3.0, record=str(tmp_path / "r.mcap"),
-                     keep_series=False, stretch=True)["summary"]
-    assert s["stretch"]["share"] == 0.0 and s["stretch"]["python_ticks"] == {"no stretch": s["ticks"]}
-
-
 def test_scanning_sonar_run_same_and_asked_seldom():
     """A scanning sonar's run (the BlueROV2's Ping360: beam by beam, no kit of the
     simulator's) is the per-tick run, and after a second of refusals the driver asks for a
     stretch only once a second."""
-    s = fly_both(load_scenario("bluerov2-wall"), 2, 10.0, "image", min_share=0.0)
+    s = fly_both(load_scenario("bluerov2-wall"), 2, 3.0, "image", min_share=0.0)
     st = s["stretch"]
     assert st["share"] == 0.0 and st["python_ticks"]["sim bound"] == s["ticks"] - 1
 
@@ -247,7 +264,8 @@ def test_refused_stretches_asked_seldom(monkeypatch):
     """After IDLE_TICKS refusals in a row a stretch is asked for once every IDLE_TICKS ticks."""
     from sim.link import SimLink
     asked = []
-    monkeypatch.setattr(SimLink, "stretch_bound", lambda self, period: asked.append(1) or 0)
+    monkeypatch.setattr(SimLink, "stretch_bound",
+                        lambda self, period, deliver=False: asked.append(1) or 0)
     s = run_scenario(load_scenario("paper-calm"), 3, 10.0, keep_series=False, fidelity="fix",
                      stretch=True)["summary"]
     n = s["ticks"] - 1                  # (the run's first tick: no bound asked)
@@ -293,7 +311,10 @@ def test_health_checks_inside_stretches_alert_a_stale_sonar_as_the_per_tick_path
         assert repr(got[3][part]) == repr(ref[3][part]), part
     st = got[4]
     assert st.breaks.get("engine 6", 0) > 20          # the health checks inside stretches ...
-    assert st.python.get("break", 0) < 5              # ... gone on compiled, not per tick
+    # ... gone on compiled, not per tick (those per tick: the pings captured in the
+    # blackout, which the simulator's kit gives back, "sim -1", and a few ladder stages)
+    assert st.python.get("break", 0) - st.breaks.get("sim -1", 0) < 5
+    assert st.breaks.get("engine 7", 0) >= 5         # fixes taken inside stretches
 
 
 def test_the_compiled_loop_is_loaded_once_a_process_outside_the_runs_timing():
