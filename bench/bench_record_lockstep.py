@@ -203,9 +203,10 @@ def main(argv: list[str] | None = None) -> int:
             finally:
                 undo()
             child = made[-1].child_cpu_s if mode != "off" else 0.0
+            waits = getattr(made[-1], "ring_waits", 0) if mode != "off" else 0
             if mode == "on":
                 size = os.path.getsize(path)
-            res[mode].append((wall, cpu, child))
+            res[mode].append((wall, cpu, child, waits))
             print(f"repeat {r} {mode:>5}: wall {wall:.3f} s, loop CPU {cpu:.3f} s"
                   + (f", recorder process CPU {child:.3f} s, the loop waited for the ring's room "
                      f"{getattr(made[-1], 'ring_waits', '-')} times" if mode != "off" else ""), flush=True)
@@ -245,7 +246,8 @@ def _without_hand_over():
 
 
 def report(res: dict, d: float, seed: int, repeats: int, size: int, label: str = "") -> list:
-    """Medians and paired ratios of ``res`` (``{"off"|"on": [(wall, loop CPU, child CPU)]}``);
+    """Medians and paired ratios of ``res`` (``{"off"|"on": [(wall, loop CPU, child CPU, the
+    loop's waits for the ring's room)]}``);
     the paired loop-CPU ratios returned."""
     med = statistics.median
     load = os.getloadavg()
@@ -282,11 +284,12 @@ def compare(args: argparse.Namespace) -> int:
             size = one["bytes"]
             for mode, runs in one["res"].items():
                 got[name][mode].extend(runs)
-            wall, cpu, child = one["res"]["on"][0]
+            wall, cpu, child, waits = one["res"]["on"][0]
             idle = (f", idle child {one['res']['idle'][0][1]:.3f} s (wall {one['res']['idle'][0][0]:.2f})"
                     if one["res"].get("idle") else "")
             print(f"round {r} {name}: loop CPU off {one['res']['off'][0][1]:.3f} s, on {cpu:.3f} s, "
-                  f"child {child:.3f} s{idle}; wall off {one['res']['off'][0][0]:.2f} on {wall:.2f}; "
+                  f"child {child:.3f} s{idle}; wall off {one['res']['off'][0][0]:.2f} on {wall:.2f} "
+                  f"(the loop waited for the ring's room {waits} times); "
                   f"load {one['load']:.1f}", flush=True)
     ratios = {}
     for name, tree in trees.items():
