@@ -265,8 +265,15 @@ def _messages(path: str) -> tuple[list, int]:
     """A recording's messages as (topic, schema, log time, publish time, data), read by the
     ``mcap`` package's own reader (its summary and CRCs checked), the recorder's status rows
     left out and counted; the file's own name (the journal's Log messages say it) as
-    ``<file>``."""
+    ``<file>``. ``data`` the message's value as the project's reader gives it (JSON text of
+    it; a CDR message's the JSON record it reads into), ``schema`` the JSON schema's name (a
+    CDR channel's the one it stands for): a recording of JSON messages only (format 1, a tree
+    before the CDR channels) and one with them compare message for message."""
     from mcap.reader import make_reader
+    from core.recording import schemas as S
+    from core.recording.reader import message_value
+    json_title = {S.TICK_CDR.title: S.TICK_CDR.json_title, S.POLL_CDR.title: S.POLL_CDR.json_title,
+                  **{c.title: c.json_title for c in S.SAMPLE_CDR.values()}}
     out, status, seq = [], 0, []
     name = path.encode()
     with open(path, "rb") as fh:
@@ -277,8 +284,9 @@ def _messages(path: str) -> tuple[list, int]:
                 seq.append(m.sequence)
                 continue
             seq.append(m.sequence)
-            out.append((channel.topic, schema.name, m.log_time, m.publish_time,
-                        m.data.replace(name, b"<file>")))
+            data = json.dumps(message_value(schema.name, channel.message_encoding, m.data)).encode()
+            out.append((channel.topic, json_title.get(schema.name, schema.name), m.log_time, m.publish_time,
+                        data.replace(name, b"<file>")))
     # a message's sequence number counts the status rows before it (written once a second of
     # wall time): the same numbers, 0, 1, 2, ..., over the whole file
     assert sorted(seq) == list(range(len(seq))), path

@@ -82,11 +82,11 @@ def known_topics() -> dict[str, dict]:
     """Every topic a running core's recording has from its start, with its schema: the live
     view advertises them all at once (a topic advertised only once its first message comes
     would leave a layout's panel empty until then)."""
-    topics = {S.POLL_TOPIC: S.POLL_SCHEMA, S.IMAGE_TOPIC: S.COMPRESSED_IMAGE_SCHEMA, S.HEALTH_TOPIC: S.HEALTH_SCHEMA,
-              S.TICK_TOPIC: S.TICK_SCHEMA, S.FIX_TOPIC: S.FIX_SCHEMA, S.SCENE_TOPIC: S.SCENE_UPDATE_SCHEMA,
+    topics = {S.POLL_TOPIC: S.POLL_CDR, S.IMAGE_TOPIC: S.COMPRESSED_IMAGE_SCHEMA, S.HEALTH_TOPIC: S.HEALTH_SCHEMA,
+              S.TICK_TOPIC: S.TICK_CDR, S.FIX_TOPIC: S.FIX_SCHEMA, S.SCENE_TOPIC: S.SCENE_UPDATE_SCHEMA,
               S.CONFIG_TOPIC: S.CONFIG_SCHEMA, S.TF_TOPIC: S.FRAME_TRANSFORM_SCHEMA}
     for name, dev in S.SAMPLE_TOPICS.items():
-        topics[f"{S.INPUT}/{dev}"] = S.SAMPLE_SCHEMAS[name]
+        topics[f"{S.INPUT}/{dev}"] = S.SAMPLE_CDR.get(name) or S.SAMPLE_SCHEMAS[name]
     for kind in ("mode", "alert", "command"):
         topics[f"{S.PREFIX}/{kind}"] = S.LOG_SCHEMA
     for kind in JOURNAL_KINDS:
@@ -295,10 +295,10 @@ class FoxgloveLive(W.LoopPaced, FrameSelection):
         ch = self._channels.get(topic)
         if ch is None:
             import foxglove
+            name, encoding, data, message_encoding = S.schema_record(schema)   # JSON, or CDR (the tick, ...)
             ch = self._channels[topic] = foxglove.Channel(
-                topic, schema=foxglove.Schema(name=schema["title"], encoding="jsonschema",
-                                              data=S.schema_data(schema)),
-                message_encoding="json", context=self._ctx)
+                topic, schema=foxglove.Schema(name=name, encoding=encoding, data=data),
+                message_encoding=message_encoding, context=self._ctx)
         return ch
 
     def _publish(self, topic: str, schema: dict, msg: dict, ns: int) -> None:

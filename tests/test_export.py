@@ -14,6 +14,7 @@ from pathlib import Path
 import pytest
 from mcap.reader import make_reader
 
+from core.recording.reader import message_value
 from legacy_dump import legacy_run
 from tools.export import export_recording
 from tools.jsonl import Damage, RecordingWarning, iter_records, read_log
@@ -40,7 +41,7 @@ def _read(path: Path):
         reader = make_reader(fh)
         summary = reader.get_summary()
         meta = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
-        msgs = [(ch.topic, sch.name, msg.log_time, json.loads(msg.data))
+        msgs = [(ch.topic, sch.name, msg.log_time, message_value(sch.name, ch.message_encoding, msg.data))
                 for sch, ch, msg in reader.iter_messages(log_time_order=False)]
     return summary, meta, msgs
 
@@ -169,10 +170,12 @@ def test_an_old_dump_exports_to_the_messages_the_live_writer_wrote(run):
                   "/sonarservo/alert", "/sonarservo/command", "/sonarservo/tf"):
         assert _data(msgs, topic) == _data(live, topic), topic
     assert len(_data(msgs, "/sonarservo/tick")) == 1000 and len(_data(msgs, "/sonarservo/fix")) == 40
-    schemas = {s.name: s.data for s in summary.schemas.values()}
+    # the live writer's tick is CDR (sonarservo_msgs/msg/Tick); an old dump's ticks hold the
+    # record their version wrote, kept as JSON under the JSON schema of format-1 recordings
+    schemas = {s.name: s.data for s in summary.schemas.values() if s.name != "sonarservo.Tick"}
     live_schemas = {s.name: s.data for s in live_summary.schemas.values()}
-    assert schemas.items() <= live_schemas.items()
-    assert meta == live_meta
+    assert schemas.items() <= live_schemas.items() and "sonarservo_msgs/msg/Tick" in live_schemas
+    assert meta == {k: v for k, v in live_meta.items() if k != "recording"}   # (format 1: JSON only)
 
 
 @pytest.mark.parametrize("flag", ["--record", "--mcap"])
@@ -187,7 +190,7 @@ def test_run_record_and_mcap_write_the_one_recording_that_replays_bit_for_bit(tm
     per_topic = Counter(t for t, *_ in msgs)
     assert per_topic["/sonarservo/tick"] == per_topic["/sonarservo/in/poll"] == 150
     assert per_topic["/sonarservo/in/sonar"] == per_topic["/sonarservo/sonar/image"] > 0
-    assert set(meta) == {"header", "summary"}
+    assert set(meta) == {"header", "summary", "recording"} and meta["recording"]["format"] == "2"
     rep = replay(load_inputs(out))
     assert rep["exact"] and rep["ticks"] == 150 and rep["ticks_mode_differs"] == 0
     assert sorted(f.name for f in tmp_path.iterdir()) == ["r.mcap"]   # no temporary dump

@@ -21,7 +21,7 @@ import pytest
 from core.channel import ChannelError
 from core.foxglove_live import FoxgloveLive, known_topics, parse_listen
 from core.recording import schemas as S
-from core.recording.reader import read_recording
+from core.recording.reader import message_value, read_recording
 from core.server import free_port_pair, start_core_process
 
 websockets = pytest.importorskip("websockets")
@@ -90,10 +90,24 @@ class FoxgloveClient:
         self.ws.close()
 
 
+#: a CDR channel's JSON schema: the records it decodes into (core.recording.cdr) are those
+_AS_JSON = {S.TICK_CDR.title: S.TICK_SCHEMA, S.POLL_CDR.title: S.POLL_SCHEMA,
+            **{c.title: S.SAMPLE_SCHEMAS[n] for n, c in S.SAMPLE_CDR.items()}}
+
+
+def _decoded(client: FoxgloveClient, topic: str, payload: bytes) -> dict:
+    """The message as the recording's reader gives it: by its channel's encoding (JSON, or CDR)."""
+    ch = client.channels[topic]
+    return message_value(ch["schemaName"], ch["encoding"], payload)
+
+
 def _validate(client: FoxgloveClient, topic: str, payload: bytes) -> dict:
-    """The message decoded and validated against the schema its channel advertised."""
-    msg = json.loads(payload)
-    jsonschema.validate(msg, json.loads(client.channels[topic]["schema"]))
+    """The message decoded and validated against the schema its channel advertised (a CDR
+    channel's record against the JSON schema it stands for)."""
+    msg = _decoded(client, topic, payload)
+    ch = client.channels[topic]
+    schema = _AS_JSON[ch["schemaName"]] if ch["schemaEncoding"] == "ros2msg" else json.loads(ch["schema"])
+    jsonschema.validate(msg, schema)
     return msg
 
 
@@ -119,8 +133,10 @@ def test_live_view_of_a_real_core_serves_tick_fix_and_image_as_the_recording_hol
         assert not client.info.get("supportedEncodings")
         for topic, schema in known_topics().items():  # every topic, the recording's schema
             ch = client.channels[topic]
-            assert (ch["encoding"], ch["schemaEncoding"]) == ("json", "jsonschema")
-            assert ch["schemaName"] == schema["title"] and json.loads(ch["schema"]) == schema, topic
+            name, schema_encoding, data, encoding = S.schema_record(schema)
+            assert (ch["encoding"], ch["schemaEncoding"]) == (encoding, schema_encoding)
+            assert ch["schemaName"] == name and ch["schema"].encode() == data, topic
+        assert client.channels[S.TICK_TOPIC]["encoding"] == "cdr"   # the high-rate ones
         client.subscribe(*topics)
 
         # what a client could send: refused by the server, nothing of it reaches the engine
@@ -170,7 +186,7 @@ def test_live_view_of_a_real_core_serves_tick_fix_and_image_as_the_recording_hol
     got = read_recording(rec)
     by_t = {m.data["t"]: m.data for m in got.topic(S.TICK_TOPIC)}
     for _, payload in client.got[S.TICK_TOPIC]:            # the same messages as the file's
-        assert by_t[json.loads(payload)["t"]] == json.loads(payload)
+        assert by_t[_decoded(client, S.TICK_TOPIC, payload)["t"]] == _decoded(client, S.TICK_TOPIC, payload)
     fix_t = {m.data["t"]: m.data for m in got.topic(S.FIX_TOPIC)}
     assert all(fix_t[json.loads(p)["t"]] == json.loads(p) for _, p in client.got[S.FIX_TOPIC])
     rec_images = {m.data["data"] for m in got.topic(S.IMAGE_TOPIC)}
@@ -273,7 +289,7 @@ def test_the_view_goes_on_across_the_record_command_and_shows_in_the_link_panel(
     got = read_recording(tmp_path / "live.mcap")
     rec_t = sorted(m.data["t"] for m in got.topic(S.TICK_TOPIC))
     assert got.finished and len(rec_t) >= 5
-    live_t = {json.loads(p)["t"] for _, p in client.got[S.TICK_TOPIC]}
+    live_t = {_decoded(client, S.TICK_TOPIC, p)["t"] for _, p in client.got[S.TICK_TOPIC]}
     # the view saw every recorded tick, the recording every tick of its span, and the view
     # went on after it (the count during the span is the view's, which lags under load)
     assert set(rec_t) <= live_t

@@ -15,6 +15,8 @@ import jsonschema
 import pytest
 from mcap.reader import make_reader
 
+from core.recording import schemas as S
+from core.recording.reader import message_value
 from sim.experiments.run import run_scenario
 from sim.scenario import load_scenario
 
@@ -30,7 +32,8 @@ def _official(path: Path):
     with open(path, "rb") as fh:
         reader = make_reader(fh)
         summary = reader.get_summary()
-        msgs = [(ch.topic, sch, msg, json.loads(msg.data)) for sch, ch, msg in reader.iter_messages(log_time_order=False)]
+        msgs = [(ch.topic, sch, msg, message_value(sch.name, ch.message_encoding, msg.data))
+                for sch, ch, msg in reader.iter_messages(log_time_order=False)]
     return summary, msgs
 
 
@@ -63,9 +66,15 @@ def test_every_message_validates_against_its_schema_and_foxglove_definitions(rec
     import foxglove.messages as fm
     path, _ = recorded
     summ, msgs = _official(path)
-    validators = {sid: jsonschema.Draft202012Validator(json.loads(s.data)) for sid, s in summ.schemas.items()}
-    for sid, s in summ.schemas.items():
-        jsonschema.Draft202012Validator.check_schema(json.loads(s.data))
+    # a CDR channel's records (ros2msg schema) against the JSON schema they stand for
+    as_json = {S.TICK_CDR.title: S.TICK_SCHEMA, S.POLL_CDR.title: S.POLL_SCHEMA,
+               **{c.title: S.SAMPLE_SCHEMAS[n] for n, c in S.SAMPLE_CDR.items()}}
+    json_of = {sid: as_json[s.name] if s.encoding == "ros2msg" else json.loads(s.data)
+               for sid, s in summ.schemas.items()}
+    assert sum(s.encoding == "ros2msg" for s in summ.schemas.values()) == 6
+    validators = {sid: jsonschema.Draft202012Validator(js) for sid, js in json_of.items()}
+    for js in json_of.values():
+        jsonschema.Draft202012Validator.check_schema(js)
     for topic, sch, _, d in msgs:
         validators[sch.id].validate(d)
     names = {sch.name for _, sch, _, _ in msgs}

@@ -232,7 +232,7 @@ def test_a_core_recording_onto_a_full_disk_alerts_counts_and_exits_0(tmp_path, s
         with open(path, "rb") as fh:
             summary = make_reader(fh).get_summary()
         assert summary.statistics.message_count == len(got.messages)
-        assert {s.name for s in summary.schemas.values()} >= {"sonarservo.Tick", "foxglove.CompressedImage"}
+        assert {s.name for s in summary.schemas.values()} >= {"sonarservo_msgs/msg/Tick", "foxglove.CompressedImage"}
     finally:
         if proc is not None and proc.poll() is None:
             proc.kill()

@@ -63,7 +63,7 @@ def test_the_process_recorder_writes_what_the_writer_thread_writes(tmp_path):
     assert topics.count("/sonarservo/sonar/image") == 8 and "/sonarservo/config" in topics
     assert len(process) == len(thread)
     assert process == thread
-    assert meta_p == meta_t and set(meta_p) == {"header", "summary"}
+    assert meta_p == meta_t and set(meta_p) == {"header", "summary", "recording"}
     st = proc.status()
     assert st["failure"] is None and st["frames"] == 8 and st["frames_dropped"] == 0
     assert st["records_dropped"] == 0 and proc.child_cpu_s > 0.0
@@ -127,8 +127,9 @@ class _IntErrors(Engine):
 
 
 def test_a_tick_the_ring_cannot_hold_as_numbers_goes_through_the_pipe_in_its_place(tmp_path):
-    """Ticks whose errors hold an int (JSON ``0``, not ``0.0``) are built in the loop and handed
-    over through the pipe, in their places among the ring's: the file is the writer thread's."""
+    """Ticks whose errors hold an int (``0``, not ``0.0``) are built in the loop and handed
+    over through the pipe, in their places among the ring's: the file is the writer thread's
+    (the tick's CDR holds the int as the float64 it equals)."""
     thread_rec = McapRecorder(tmp_path / "thread.mcap", lossless=True)
     thread_rec.png_images = False
     _record(thread_rec, 2.0, _IntErrors)
@@ -136,7 +137,7 @@ def test_a_tick_the_ring_cannot_hold_as_numbers_goes_through_the_pipe_in_its_pla
     thread, _ = _messages(tmp_path / "thread.mcap")
     process, _ = _messages(tmp_path / "process.mcap")
     ticks = [m for t, m in process if t == "/sonarservo/tick"]
-    assert sum(1 for m in ticks if type(m["errors"]["e_z"]) is int) >= 10
+    assert sum(1 for m in ticks if m["errors"]["e_z"] == 0) >= 10
     assert process == thread
 
 
@@ -391,7 +392,7 @@ def test_a_tick_record_that_cannot_be_built_mid_batch_is_counted_dropped_and_the
     thread, _ = _messages(tmp_path / "thread.mcap")
     process, _ = _messages(tmp_path / "process.mcap")
     ticks = [m for t, m in thread if t == "/sonarservo/tick"]
-    good = [m for m in ticks if type(m["errors"]["e_z"]) is not int]
+    good = [m for m in ticks if m["errors"]["e_z"] != 0]   # (the ints: 0; a real e_z is never exactly)
     assert bad == len(ticks) - len(good) >= 10
     assert [m for t, m in process if t == "/sonarservo/tick"] == good
     assert process[-1][1] == thread[-1][1]                  # the run's last message (the summary)

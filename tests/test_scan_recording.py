@@ -6,7 +6,6 @@ MCAP writer (the core's record command, and ``sonarservo run --record``), read b
 from __future__ import annotations
 
 import asyncio
-import json
 from dataclasses import replace
 
 import numpy as np
@@ -16,6 +15,7 @@ from core.engine import Engine
 from core.messages import DepthSample, SonarBeam
 from core.recording import codec
 from core.recording import schemas as S
+from core.recording.reader import message_value
 from core.recording.writer import item_messages, message_bytes
 from core.server import CoreService
 from sim.scanning import ScanningSonar
@@ -28,7 +28,8 @@ RECORD_FROM_S, RECORD_TO_S = 5.0, 11.0
 def _beam_messages(samples):
     """What the recorder writes for one poll holding ``samples``, as it reads back (JSON)."""
     out = list(item_messages(("poll", 1.0, True, samples, 0, 0), lambda t: int(t * 1e9)))
-    return [(topic, json.loads(message_bytes(msg))) for topic, _, _, msg, _ in out]
+    return [(topic, message_value(*S.schema_record(schema)[::3], message_bytes(msg)))
+            for topic, schema, _, msg, _ in out]
 
 
 def test_a_ping360_beam_is_recorded_with_every_sample_and_reads_back_bit_for_bit():

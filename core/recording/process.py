@@ -71,8 +71,8 @@ from core.recording.base import (ESTIMATE_FIELDS, EngineRecorder, FrameSelection
                                  tick_record)
 from core.recording.writer import TapLink, frame_count, frames_in
 from core.recording import schemas as S
-from core.recording.build import poll_bytes as build_poll_bytes, tick_bytes as build_tick_bytes
-from core.recording.codec import sample_bytes
+from core.recording import cdr
+from core.recording.cdr import tick_cdr
 
 _LEN = struct.Struct("<Q")
 _perf_counter = time.perf_counter
@@ -136,9 +136,6 @@ assert _R_ARMED + 1 == _TICK_HEAD.size // 8
 #: a poll alone (another item came between it and its tick): code, its samples' classes, t,
 #: armed, each sample's fields
 _POLL_HEAD = struct.Struct("<4d")
-#: the marks of a tick's message template (``_RingReader._tick_template``): a float's and a
-#: count's, each text found nowhere else in a tick's message
-_TICK_F, _TICK_N = 1.2345678901234567e-301, 7777777777777777777
 _isfinite = math.isfinite
 #: the samples written into the ring by their fields (a poll with any other, a frame or a text,
 #: goes in the pipe as before): each field a float or a bool
@@ -1101,11 +1098,8 @@ class _RingReader:
         self.tail = 0
         self.names: dict[int, Any] = {}
         self._sigs: dict[int, tuple] = {}
-        self._ticks: dict[tuple, str | None] = {}   # a tick's message template, by its key
-        self._polls: dict[tuple, tuple | None] = {}   # a poll's messages' templates, by its key
-        self._rows: dict[tuple, tuple | None] = {}    # a tick's and its poll's, by their key
+        self._rows: dict[tuple, tuple] = {}           # a tick's and its poll's layout, by their key
         self._keys: dict[int, Any] = {}               # ... and the key's getter, by the samples' classes
-        self._bool_at: dict[int, tuple] = {}
         self.pixels: dict[int, np.ndarray] = {}   # a frame's pixels read, by where they were
 
     def frames(self, item: tuple) -> tuple:
@@ -1159,151 +1153,80 @@ class _RingReader:
         return tick_record(self.names[int(v[_R_MODE])], tuple(map(int, v[_R_COUNTS])), est,
                            list(v[_R_TAU]), dict(zip(self.names[int(v[_R_EKEYS])], ev)))
 
-    def _tick_template(self, key: tuple) -> str | None:
-        """The ``sonarservo.Tick`` message's text of the ticks whose mode, errors' keys, estimate
-        (present, valid) and errors that are None are ``key``, a ``%`` format of the row's
-        numbers in the order the text holds them (t, the 5 counts, the estimate's 13 floats,
-        tau, the errors not None): :func:`core.recording.build.tick_bytes` of
-        :meth:`_tick_record` of a row holding marks, each mark's text made a ``%r`` (a float,
-        as the encoder writes it: ``float.__repr__``) or ``%d`` (a count). None where the
-        marks' text cannot be told from the rest (the slow way then: :meth:`_tick_bytes`)."""
-        m, ek, has_est, valid, none = key
-        row = [0.0] * (_R_NONE + 1)
-        row[_R_T], row[_R_MODE], row[_R_EKEYS] = _TICK_F, m, ek
-        row[_R_COUNTS] = [_TICK_N] * 5
-        row[_R_HAS_EST] = 1.0 if has_est else 0.0
-        row[_R_EST_F] = [_TICK_F] * (len(ESTIMATE_FIELDS) - 1)
-        row[_R_VALID] = valid
-        row[_R_TAU] = row[_R_ERR] = [_TICK_F] * 4
-        row[_R_NONE] = float(none)
-        f_text, n_text = repr(_TICK_F), repr(_TICK_N)
-        text = build_tick_bytes(_TICK_F, self._tick_record(tuple(row))).decode()
-        n_f = 1 + (13 if has_est else 0) + 4 + 4 - bin(none).count("1")
-        if text.count(f_text) != n_f or text.count(n_text) != 5:
-            return None
-        return text.replace("%", "%%").replace(f_text, "%r").replace(n_text, "%d")
-
     def _tick_bytes(self, v: tuple) -> bytes:
-        """The ``sonarservo.Tick`` message of a ring's tick row ``v``: the same bytes as
-        :func:`core.recording.build.tick_bytes` of its record (:meth:`_tick_record`), written
-        into its template (:meth:`_tick_template`) without the record's dicts where every
-        number in it is finite (their sum is); else from the record, as before."""
-        none = int(v[_R_NONE])
-        key = (v[_R_MODE], v[_R_EKEYS], v[_R_HAS_EST] != 0.0,
-               v[_R_VALID] != 0.0 if v[_R_HAS_EST] else False, none)
-        text = self._ticks.get(key, False)
-        if text is False:
-            text = self._ticks[key] = self._tick_template(key)
-        if text is not None:
-            ev = v[_R_ERR]
-            if none:
-                ev = tuple(e for i, e in enumerate(ev) if not none >> i & 1)
-            vals = ((v[_R_T], *v[_R_COUNTS], *v[_R_EST_F], *v[_R_TAU], *ev) if v[_R_HAS_EST]
-                    else (v[_R_T], *v[_R_COUNTS], *v[_R_TAU], *ev))
-            if _isfinite(sum(vals)):   # a NaN or an infinity anywhere makes the sum one
-                return (text % vals).encode()
-        return build_tick_bytes(v[_R_T], self._tick_record(v))
+        """The ``sonarservo_msgs/msg/Tick`` message (CDR) of a ring's tick row ``v`` alone (no
+        poll in it, rare): :func:`core.recording.cdr.tick_cdr` of its record
+        (:meth:`_tick_record`)."""
+        return tick_cdr(v[_R_T], self._tick_record(v))
 
-    def _poll_template(self, sig: int, armed: bool, bools: tuple) -> tuple | None:
-        """The messages of a poll whose samples' classes are the name ``sig``, ``armed``, its
-        samples' bool fields ``bools``: the poll's text (a ``%r`` for its t) and each
-        sample's topic, schema, text (a ``%r`` for each float field) and where its t and its
-        floats are among the row's numbers (a getter of them, and their indices). From :func:`core.recording.build.poll_bytes`
-        and :func:`core.recording.codec.sample_bytes` of samples holding a mark for each
-        float, as ``item_messages`` writes them; None where a mark's text cannot be told from
-        the rest, or a class has no topic (the samples then, as before)."""
-        f_text = repr(_TICK_F)
-        poll = build_poll_bytes(_TICK_F, armed, len(self.names[sig]), 0, 0).decode()
-        if poll.count(f_text) != 1:
-            return None
-        out, i, b = [], 0, iter(bools)
-        for cls in self.names[sig]:
-            make, k, is_bool = M.slot_maker(cls), _LAYOUTS[cls][1], _LAYOUTS[cls][2]
-            name = cls.__name__
-            if name not in S.SAMPLE_TOPICS:
-                return None
-            marks = [next(b) if bb else _TICK_F for bb in is_bool]
-            text = sample_bytes(make(*marks)).decode()
-            floats = [i + j for j, bb in enumerate(is_bool) if not bb]
-            names = [f.name for f in dataclasses.fields(cls)]
-            if text.count(f_text) != len(floats) or "t" not in names or is_bool[names.index("t")]:
-                return None
-            out.append((f"{S.INPUT}/{S.SAMPLE_TOPICS[name]}", S.SAMPLE_SCHEMAS[name],
-                        text.replace("%", "%%").replace(f_text, "%r"), i + names.index("t"),
-                        operator.itemgetter(*floats, -1), floats))   # (-1: at least two, a tuple)
-            i += k
-        return poll.replace("%", "%%").replace(f_text, "%r"), out
-
-    def _row_template(self, key: tuple) -> tuple | None:
-        """The messages of a ring's tick row and its poll, all in one ``%`` format: the poll's,
-        its samples' and the tick's templates (:meth:`_poll_template`, :meth:`_tick_template`)
-        joined by a NUL (which JSON text never holds raw: the encoder escapes it), with a getter
-        of the row's numbers (the tick's 36, then the poll's fields) in the order the text
-        holds them, a getter of each message's core time, and the messages' topics and
-        schemas. ``key``: the row's mode, errors' keys, estimate present, valid, errors None,
-        samples' classes, armed and the samples' bool fields (:meth:`read`). None where either
-        template is (the parts' own ways then)."""
-        m, ek, has_est, valid, none, sig, armed, *bools = key
+    def _row_spec(self, key: tuple) -> tuple:
+        """How a ring's tick row and its poll (``key``: the row's mode, errors' keys, estimate
+        present, errors None, samples' classes and the 5 samples' counts, :meth:`_row_keys`)
+        are written: the poll's, its samples' and the tick's CDR messages as ONE ``struct``
+        pack of the row's numbers (and the constants its key fixes, appended to the row: the
+        CDR header, NaN for a value that is None, the counts, the tick's texts), cut at each
+        message's end. Returns the struct, the getter of its values from the row with the
+        constants, the constants, the messages' ends, the getter of their core times, their
+        topics and their schemas."""
+        m, ek, has_est, none, sig, *counts = key
         none, sig, has_est = int(none), int(sig), has_est != 0.0
-        tick = self._tick_template((m, ek, has_est, valid != 0.0 if has_est else False, none))
-        poll = self._poll_template(sig, armed != 0.0, tuple(b != 0.0 for b in bools))
-        if tick is None or poll is None:
-            return None
-        poll_text, samples = poll
-        texts = [poll_text, *(x[2] for x in samples), tick]
-        if any("\x00" in x for x in texts):
-            return None
+        classes = self.names[sig]
+        names = tuple(self.names[int(ek)])
+        n_err = min(len(names), 4)
+        tail = cdr.tick_tail(str(self.names[int(m)]), names[:n_err])
         at = _TICK_HEAD.size // 8   # the poll's fields follow the tick's numbers
-        def at_(part: slice) -> range:
-            return range(part.start, part.stop)
-        order = [_R_PT] + [at + i for x in samples for i in x[5]]
-        order += [_R_T, *at_(_R_COUNTS), *(at_(_R_EST_F) if has_est else ()), *at_(_R_TAU),
-                  *(_R_ERR_AT + i for i in range(4) if not none >> i & 1)]
-        return ("\x00".join(texts), operator.itemgetter(*order),
-                operator.itemgetter(_R_PT, *(at + x[3] for x in samples), _R_T),
-                (S.POLL_TOPIC, *(x[0] for x in samples), S.TICK_TOPIC),
-                (S.POLL_SCHEMA, *(x[1] for x in samples), S.TICK_SCHEMA))
+        fields_n = sum(_LAYOUTS[c][1] for c in classes)
+        base = at + fields_n        # the constants' place, after the row
+        consts = (cdr.HEADER_U32, math.nan, False, 0, len(classes), *map(int, counts), n_err, tail)
+        HDR, NAN, FALSE, ZERO, N, COUNTS, N_ERR, TAIL = (base, base + 1, base + 2, base + 3, base + 4,
+                                                         range(base + 5, base + 10), base + 10, base + 11)
+        fmts, order, ends, times, size = [], [], [], [_R_PT], 0
+        fmts.append(cdr.POLL[0].format[1:])
+        order += [HDR, _R_PT, _R_ARMED, N, ZERO, ZERO]
+        ends.append(size := size + cdr.POLL[0].size)
+        topics, schemas = [S.POLL_TOPIC], [S.POLL_CDR]
+        i = at
+        for cls in classes:
+            name = cls.__name__
+            st, fnames, _ = cdr.SAMPLES[name]
+            fmts.append(st.format[1:])
+            order += [HDR, *range(i, i + len(fnames))]
+            times.append(i + fnames.index("t"))
+            i += len(fnames)
+            ends.append(size := size + st.size)
+            topics.append(f"{S.INPUT}/{S.SAMPLE_TOPICS[name]}")
+            schemas.append(S.SAMPLE_CDR[name])
+        head = cdr.tick_head(n_err)
+        fmts.append(head.format[1:] + f"{len(tail)}s")
+        est = (range(_R_EST_F.start, _R_EST_F.stop), _R_VALID) if has_est else ([NAN] * (_R_EST_F.stop - _R_EST_F.start), FALSE)
+        order += [HDR, _R_T, *est[0], est[1], _R_HAS_EST, *range(_R_TAU.start, _R_TAU.stop), *COUNTS, N_ERR,
+                  *(NAN if none >> j & 1 else _R_ERR_AT + j for j in range(n_err)), TAIL]
+        ends.append(size + head.size + len(tail))
+        times.append(_R_T)
+        topics.append(S.TICK_TOPIC)
+        schemas.append(S.TICK_CDR)
+        return (struct.Struct("<" + "".join(fmts)), operator.itemgetter(*order), consts, tuple(ends),
+                operator.itemgetter(*times), tuple(topics), tuple(schemas))
 
     def _row_keys(self, sig: int) -> Any:
-        """The getter of :meth:`_row_template`'s key from a tick row with its poll of the
-        samples' classes ``sig`` (the tick's numbers, then the poll's fields)."""
+        """The getter of :meth:`_row_spec`'s key from a tick row with its poll of the samples'
+        classes ``sig``: what the layout and its constants depend on (the values packed as
+        they are, armed, valid and the samples' bools among them, are not in it)."""
         got = self._keys.get(sig)
         if got is None:
-            at = _TICK_HEAD.size // 8
             got = self._keys[sig] = operator.itemgetter(
-                _R_MODE, _R_EKEYS, _R_HAS_EST, _R_VALID, _R_NONE, _R_SIG, _R_ARMED,
-                *(at + i for i in self._bools(sig)))
+                _R_MODE, _R_EKEYS, _R_HAS_EST, _R_NONE, _R_SIG, *range(_R_COUNTS.start, _R_COUNTS.stop))
         return got
 
-    def _poll_msgs(self, sig: int, at: int, t: float, armed: bool) -> list | None:
-        """The messages ``(topic, schema, t, data)`` of a poll in the ring (samples' classes the
-        name ``sig``, their fields at ``at``), the same bytes as ``item_messages`` of the poll
-        (:meth:`_poll_template`), where all of its numbers are finite; else None (the poll then
-        goes with its samples: :meth:`_samples`)."""
-        row = self._layout(sig)[0]
-        vals = row.unpack_from(self.mm, at)
-        if not _isfinite(sum(vals) + t):   # a NaN or an infinity anywhere makes the sum one
-            return None
-        key = (sig, armed, *[vals[i] != 0.0 for i in self._bools(sig)])
-        spec = self._polls.get(key, False)
-        if spec is False:
-            spec = self._polls[key] = self._poll_template(sig, armed, key[2:])
-        if spec is None:
-            return None
-        poll, samples = spec
-        vals = (*vals, 0.0)
-        msgs = [(S.POLL_TOPIC, S.POLL_SCHEMA, t, (poll % t).encode())]
-        msgs += [(topic, schema, vals[ti], (text % get(vals)[:-1]).encode())
-                 for topic, schema, text, ti, get, _ in samples]
+    def _poll_msgs(self, sig: int, at: int, t: float, armed: bool) -> list:
+        """The messages ``(topic, schema, t, data)`` of a poll alone in the ring (samples'
+        classes the name ``sig``, their fields at ``at``), CDR: as ``item_messages`` of it."""
+        samples = self._samples(sig, at)
+        msgs = [(S.POLL_TOPIC, S.POLL_CDR, t, cdr.poll_cdr(t, armed, len(samples), 0, 0))]
+        for smp in samples:
+            name = type(smp).__name__
+            msgs.append((f"{S.INPUT}/{S.SAMPLE_TOPICS[name]}", S.SAMPLE_CDR[name], smp.t, cdr.sample_cdr(smp)))
         return msgs
-
-    def _bools(self, sig: int) -> tuple:
-        """Where the bool fields of the poll's samples are among its row's numbers."""
-        got = self._bool_at.get(sig)
-        if got is None:
-            flags = [bb for cls in self.names[sig] for bb in _LAYOUTS[cls][2]]
-            got = self._bool_at[sig] = tuple(i for i, bb in enumerate(flags) if bb)
-        return got
 
     def read(self, upto: int) -> None:
         """Every record before byte ``upto`` (a head the loop told) fed to the recorder: the
@@ -1323,38 +1246,47 @@ class _RingReader:
                     sig, pt, armed = int(v[_R_SIG]), v[_R_PT], v[_R_ARMED] != 0.0
                     at = off + _TICK_HEAD.size
                     tail += _TICK_HEAD.size
-                    if sig >= 0:   # a tick with its poll (nearly every row): one format of the two
+                    if sig >= 0:   # a tick with its poll (nearly every row): one pack of the two
                         fields = self._layout(sig)[0]
                         row = v + fields.unpack_from(mm, at)
-                        key = self._row_keys(sig)(row)
-                        spec = self._rows.get(key, False)
-                        if spec is False:
-                            spec = self._rows[key] = self._row_template(key)
-                        if spec is not None and _isfinite(sum(row)):   # (a NaN or an infinity: the sum is one)
-                            text, get, times, topics, schemas = spec
-                            msgs += zip(topics, schemas, times(row), (text % get(row)).encode().split(b"\x00"))
-                            ends.append(len(msgs) - 1)   # the poll's item, then the tick's
+                        if not _isfinite(sum(row)):   # a NaN or an infinity (the sum is one): the
+                            # tick from its record, as the writer thread writes it (an estimate's
+                            # x, psi, ... not finite NaN); the poll as ever
+                            msgs += self._poll_msgs(sig, at, pt, armed)
+                            ends.append(len(msgs))
+                            msgs.append((S.TICK_TOPIC, S.TICK_CDR, v[_R_T], self._tick_bytes(v)))
                             ends.append(len(msgs))
                             last_t = v[_R_T]
                             tail += fields.size
                             continue
+                        key = self._row_keys(sig)(row)
+                        spec = self._rows.get(key)
+                        if spec is None:
+                            spec = self._rows[key] = self._row_spec(key)
+                        st, get, consts, cuts, times, topics, schemas = spec
+                        data = st.pack(*get(row + consts))
+                        at0 = 0
+                        parts = []
+                        for cut in cuts:
+                            parts.append(data[at0:cut])
+                            at0 = cut
+                        msgs += zip(topics, schemas, times(row), parts)
+                        ends.append(len(msgs) - 1)   # the poll's item, then the tick's
+                        ends.append(len(msgs))
+                        last_t = v[_R_T]
+                        tail += fields.size
+                        continue
                 else:
                     _, sig, pt, armed = _POLL_HEAD.unpack_from(mm, off)
                     sig, armed, at = int(sig), armed != 0.0, off + _POLL_HEAD.size
                     tail += _POLL_HEAD.size
                 if sig >= 0:
                     tail += self._layout(sig)[0].size
-                    poll = self._poll_msgs(sig, at, pt, armed)
-                    if poll is not None:
-                        msgs += poll
-                        ends.append(len(msgs))
-                    else:   # as its samples, after the messages before it
-                        self._write(msgs, ends, last_t)
-                        msgs, ends = [], []
-                        self.rec.feed(None, ("poll", pt, armed, self._samples(sig, at), 0, 0))
+                    msgs += self._poll_msgs(sig, at, pt, armed)
+                    ends.append(len(msgs))
                     last_t = pt
                 if code == _TICK:
-                    msgs.append((S.TICK_TOPIC, S.TICK_SCHEMA, v[_R_T], self._tick_bytes(v)))
+                    msgs.append((S.TICK_TOPIC, S.TICK_CDR, v[_R_T], self._tick_bytes(v)))
                     ends.append(len(msgs))
                     last_t = v[_R_T]
             elif code == _PIXELS:   # a frame's, kept for the frame that comes through the pipe

@@ -27,7 +27,7 @@ import os
 import struct
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Container, Iterator
+from typing import Any, Container, Iterator
 
 
 class RecordingReadError(ValueError):
@@ -53,6 +53,34 @@ def _decode(text: str):
     if end != len(text):
         return _decode_whole(text)
     return value
+
+
+def _cdr_decoder(schema: str) -> Any:
+    """The decoder of a CDR channel's messages (:mod:`core.recording.cdr`) by its schema's name;
+    for a schema with none, one that says so for each message (skipped, named)."""
+    from core.recording import cdr
+    dec = cdr.DECODERS.get(schema)
+    if dec is not None:
+        return dec
+
+    def unknown(data: bytes) -> dict:
+        raise cdr.CdrError(f"no decoder for the schema {schema!r}")
+    return unknown
+
+
+def message_value(schema: str, message_encoding: str, data: bytes) -> dict:
+    """One message's value as :func:`iter_recording` gives it: a CDR message's (the tick, the
+    poll, the DVL, gyro, attitude and depth samples since format 2) the JSON message's dict
+    (:mod:`core.recording.cdr`, by its schema's name), any other's its JSON.
+
+    Raises
+    ------
+    ValueError
+        A message that does not read as its encoding (``core.recording.cdr.CdrError``, or not JSON).
+    """
+    if message_encoding == "cdr":
+        return _cdr_decoder(schema)(bytes(data))
+    return _decode(bytes(data).decode())
 
 
 _HEAD = struct.Struct("<BQ")        # a record's opcode and length
@@ -255,6 +283,7 @@ def iter_recording(path: str | Path, rec: Recording | None = None,
         raise RecordingReadError(f"{path}: cannot read: {exc.strerror or exc}") from None
     schemas: dict[int, str] = {}
     channels: dict[int, tuple[str, str]] = {}
+    cdr_of: dict[int, Any] = {}       # a CDR channel's decoder (the others' messages are JSON)
     summary: list = []                # [the summary, or None], once looked for
     lost_channel = [0]                # messages on a channel never seen
     data_end = [False]                # the data section read to its end (DataEnd)
@@ -287,8 +316,12 @@ def iter_recording(path: str | Path, rec: Recording | None = None,
 
         unwanted: set[int] = set()   # channels known, on a topic not asked for
 
-        def known(cid: int, ch: tuple[str, str]) -> tuple[str, str]:
+        def known(cid: int, ch: tuple[str, str], encoding: str = "json") -> tuple[str, str]:
             channels[cid] = ch
+            if encoding == "cdr":
+                cdr_of[cid] = _cdr_decoder(ch[1])
+            else:
+                cdr_of.pop(cid, None)
             if topics is not None and ch[0] not in topics:
                 unwanted.add(cid)
             else:   # (a damaged Channel record may name an id again)
@@ -301,7 +334,8 @@ def iter_recording(path: str | Path, rec: Recording | None = None,
             s = the_summary()
             if s is not None and cid in s.channels:
                 c = s.channels[cid]
-                return known(cid, (c.topic, s.schemas[c.schema_id].name if c.schema_id in s.schemas else ""))
+                return known(cid, (c.topic, s.schemas[c.schema_id].name if c.schema_id in s.schemas else ""),
+                             c.message_encoding)
             return None
 
         def handle(r, where: str) -> Message | None:
@@ -314,6 +348,15 @@ def iter_recording(path: str | Path, rec: Recording | None = None,
                     return None
                 if topics is not None and ch[0] not in topics:
                     return None
+                dec = cdr_of.get(cid) if cdr_of else None
+                if dec is not None:   # a high-rate channel's CDR: the JSON message's dict
+                    try:
+                        data = dec(raw)
+                    except (ValueError, struct.error) as exc:
+                        rec.damage.append(f"{where}: a {ch[0]} message (log time {log_time} ns) does not "
+                                          f"read as CDR of {ch[1]} ({exc}): skipped")
+                        return None
+                    return Message(ch[0], ch[1], log_time, seq, data)
                 try:
                     data = _decode(raw.decode())
                 except ValueError as exc:
@@ -324,7 +367,7 @@ def iter_recording(path: str | Path, rec: Recording | None = None,
             if isinstance(r, Schema):
                 schemas[r.id] = r.name
             elif isinstance(r, Channel):
-                known(r.id, (r.topic, schemas.get(r.schema_id, "")))
+                known(r.id, (r.topic, schemas.get(r.schema_id, "")), r.message_encoding)
             elif isinstance(r, Metadata):
                 rec.metadata[r.name] = dict(r.metadata)
             elif isinstance(r, Footer):

@@ -1,7 +1,11 @@
-"""The topics of a trial recording and their JSON schemas.
+"""The topics of a trial recording and their schemas.
 
-Every message is JSON (``message_encoding`` "json") on a channel with a JSON Schema
-(``encoding`` "jsonschema"). Foxglove's own schemas where one fits -- ``foxglove.RawImage``
+The high-rate messages -- the tick, the poll and the DVL, gyro, attitude and depth samples --
+are ROS 2 CDR (``message_encoding`` "cdr") with ``ros2msg`` schemas (:class:`Ros2Schema`:
+``TICK_CDR``, ``POLL_CDR``, ``SAMPLE_CDR``; encoded and decoded by :mod:`core.recording.cdr`);
+every other message is JSON (``message_encoding`` "json") on a channel with a JSON Schema
+(``encoding`` "jsonschema"); recordings before format 2 (``RECORDING_FORMAT``) are JSON
+throughout, their tick, poll and samples under the JSON schemas here. Foxglove's own schemas where one fits -- ``foxglove.RawImage``
 (mono8; a ``foxglove.CompressedImage``, PNG, from a real-time core and before) for the sonar image, ``foxglove.Log`` for modes, alerts and commands,
 ``foxglove.SceneUpdate`` for the fitted line and its returns, ``foxglove.FrameTransform``
 for the view -- so the file opens in Foxglove as it is (the Log, SceneUpdate and
@@ -22,10 +26,11 @@ topic                          schema                what
 /sonarservo/state              sonarservo.Engine-    the engine's whole state at the start
                                State                 (core.engine.state): setpoints, gains,
                                                      mode, timers, estimator, integrators
-/sonarservo/in/poll            sonarservo.Poll       one per tick: link time, armed, how many
-                                                     samples follow (in the order polled)
-/sonarservo/in/<device>        sonarservo.<Sample>   each sample as received (dvl, gyro,
-                                                     attitude, depth, autopilot, autopilot_text)
+/sonarservo/in/poll            sonarservo_msgs/msg/  one per tick: link time, armed, how many
+                               Poll (CDR)            samples follow (in the order polled)
+/sonarservo/in/<device>        sonarservo_msgs/msg/  each sample as received: dvl, gyro,
+                               <Sample> (CDR);       attitude, depth (CDR); autopilot,
+                               sonarservo.<Sample>   autopilot_text, refused (JSON)
 /sonarservo/in/sonar           sonarservo.SonarFrame a frame's axes (bearings, range_start,
                                                      bin_m); its image is the message before
 /sonarservo/sonar/image        foxglove.RawImage     the frame's 8-bit image (mono8, rows =
@@ -36,7 +41,8 @@ topic                          schema                what
                                                      capture time, gain, sound speed, every
                                                      sample (base64), the bins' spacing
 /sonarservo/in/health          sonarservo.Health     the links' health when a flag changes
-/sonarservo/tick               sonarservo.Tick       estimate, tau, errors, mode per tick
+/sonarservo/tick               sonarservo_msgs/msg/  estimate, tau, errors, mode per tick
+                               Tick (CDR)
 /sonarservo/fix                sonarservo.Fix        every fix, its points and reason
 /sonarservo/wall_points        foxglove.SceneUpdate  the fix drawn (line, returns, label)
 /sonarservo/mode|alert|command foxglove.Log          the journal, for Foxglove's Log panel
@@ -49,6 +55,7 @@ topic                          schema                what
 from __future__ import annotations
 
 import json
+from dataclasses import dataclass
 
 PREFIX = "/sonarservo"
 #: the sample counts a tick record holds, by device
@@ -311,7 +318,136 @@ RECORDER_SCHEMA = obj("sonarservo.Recorder", {
 
 def schema_data(schema: dict) -> bytes:
     """A schema as a channel carries it (MCAP's schema record, the live view's advertisement)."""
+    if isinstance(schema, Ros2Schema):
+        return schema.text.encode()
     return json.dumps(schema).encode()
+
+
+# ------------------------------------------------------------------ the high-rate channels: CDR
+@dataclass(frozen=True, slots=True)
+class Ros2Schema:
+    """A channel's ``ros2msg`` schema (MCAP's standard ROS 2 profile: its messages CDR, read by
+    Foxglove, ``ros2 bag`` and ``mcap-ros2-support``): ``title`` its name
+    (``sonarservo_msgs/msg/Tick``), ``text`` its definition (the messages it uses after it,
+    each under a ``MSG:`` line), ``json_title`` the JSON schema it replaces (the one older
+    recordings' channel has; :mod:`core.recording.cdr` decodes both into the same record)."""
+
+    title: str
+    text: str
+    json_title: str
+
+    def __getitem__(self, key: str) -> str:   # ``schema["title"]``, as of a JSON schema
+        if key != "title":
+            raise KeyError(key)
+        return self.title
+
+
+#: the separator of a concatenated ros2msg definition (before each ``MSG:`` line)
+_MSG_SEP = "=" * 80
+
+
+def _ros2(name: str, json_title: str, fields: str, *deps: tuple[str, str]) -> Ros2Schema:
+    text = fields.strip() + "".join(f"\n{_MSG_SEP}\nMSG: {d}\n{body.strip()}" for d, body in deps) + "\n"
+    return Ros2Schema(f"sonarservo_msgs/msg/{name}", text, json_title)
+
+
+_ESTIMATE_MSG = ("sonarservo_msgs/Estimate", """
+# the fused estimate, SI (rad); NaN where the JSON record has null (no fix, no depth, an age or
+# variance without a fix)
+float64 x          # sonar-to-wall distance, m
+float64 psi        # wall-relative yaw, rad
+float64 z          # depth of CO, m
+float64 ydot       # along-wall velocity, m/s
+float64 u          # surge, m/s
+float64 v          # sway, m/s
+float64 w          # heave, m/s
+float64 r          # yaw rate, rad/s
+float64 phi        # roll, rad
+float64 theta      # pitch, rad
+float64 fix_age_s  # age of the last applied fix, s
+float64 var_x      # variance of x, m^2
+float64 var_psi    # variance of psi, rad^2
+bool valid
+""")
+_SAMPLES_MSG = ("sonarservo_msgs/Samples", """
+# samples received this tick, by device
+uint32 dvl
+uint32 gyro
+uint32 attitude
+uint32 depth
+uint32 sonar
+""")
+
+#: ``/sonarservo/tick``: one control tick (the engine's 'tick' record). Its parts that vary (the
+#: estimate, the errors' names, a value that is None) as a flag, arrays and NaN; the numbers
+#: first, the texts last, so that a tick's bytes are one ``struct`` pack of its row
+TICK_CDR = _ros2("Tick", "sonarservo.Tick", """
+# one control tick (the engine's 'tick' record); SI units. A JSON record's null is NaN here.
+float64 t                # core time, s
+Estimate estimate        # the fused estimate (NaN, valid false: none, has_estimate false)
+bool has_estimate        # false: the tick had no estimate (the JSON record's null)
+float64[4] tau           # commanded [X N, Y N, Z N, N N m] at CO
+Samples samples          # samples received this tick, by device
+float64[] error_values   # against the setpoint in force, one per error_names (NaN: null)
+string mode              # DISARMED, SEARCHING, SERVOING, LOST WALL or FAILSAFE
+string[] error_names     # e_x (m, positive: too far), e_psi_deg (deg), e_z (m), e_ydot (m/s)
+""", _ESTIMATE_MSG, _SAMPLES_MSG)
+
+#: ``/sonarservo/in/poll``
+POLL_CDR = _ros2("Poll", "sonarservo.Poll", """
+# one link poll; its samples follow in the order polled
+float64 t              # link time of the tick, s
+bool armed
+uint32 n               # samples that follow
+uint32 frames_dropped  # frames not recorded this tick (queue full)
+uint32 frames_skipped  # frames not recorded (every Nth kept)
+""")
+
+#: the samples written as CDR, by class name (the others, rare, stay JSON): each field a
+#: float64 (NaN where the JSON has null) or a bool, in the class's order
+SAMPLE_CDR = {
+    "DvlSample": _ros2("DvlSample", "sonarservo.DvlSample", """
+# DVL bottom track, body frame
+float64 t         # s
+float64 u         # m/s
+float64 v         # m/s
+float64 w         # m/s
+bool valid
+float64 altitude  # m
+"""),
+    "GyroSample": _ros2("GyroSample", "sonarservo.GyroSample", """
+# yaw rate
+float64 t  # s
+float64 r  # rad/s
+bool valid
+"""),
+    "AttitudeSample": _ros2("AttitudeSample", "sonarservo.AttitudeSample", """
+# roll, pitch, yaw (ZYX, NED)
+float64 t      # s
+float64 phi    # rad
+float64 theta  # rad
+float64 psi    # rad
+"""),
+    "DepthSample": _ros2("DepthSample", "sonarservo.DepthSample", """
+# depth of CO
+float64 t  # s
+float64 z  # m
+"""),
+}
+
+#: a recording's format, in its ``recording`` metadata record: 2 since the tick, the poll and
+#: the DVL, gyro, attitude and depth samples are CDR (``ros2msg`` schemas); a file without the
+#: record (1) holds JSON only. Readers decode a channel by its own encoding either way
+RECORDING_FORMAT = 2
+
+
+def schema_record(schema: dict | Ros2Schema) -> tuple[str, str, bytes, str]:
+    """A channel's schema as MCAP (and the live view) declare it: its name, the schema's
+    encoding, its data and the messages' encoding (``jsonschema``/``json``, or
+    ``ros2msg``/``cdr``)."""
+    if isinstance(schema, Ros2Schema):
+        return schema.title, "ros2msg", schema.text.encode(), "cdr"
+    return schema["title"], "jsonschema", json.dumps(schema).encode(), "json"
 
 
 def journal_schema(kind: str) -> dict:
@@ -321,4 +457,5 @@ def journal_schema(kind: str) -> dict:
 
 __all__ = ["DEVICES", "COMPRESSED_IMAGE_SCHEMA", "CONFIG_SCHEMA", "FIX_SCHEMA", "FRAME_TRANSFORM_SCHEMA", "HEALTH_SCHEMA", "LOG_SCHEMA",
            "POLL_SCHEMA", "IMAGE_SCHEMA", "RECORDER_SCHEMA", "SAMPLE_SCHEMAS",
-           "SCENE_UPDATE_SCHEMA", "STATE_SCHEMA", "TICK_SCHEMA", "generic_schema", "journal_schema", "obj", "schema_data"]
+           "SCENE_UPDATE_SCHEMA", "STATE_SCHEMA", "TICK_SCHEMA", "generic_schema", "journal_schema", "obj", "schema_data",
+           "Ros2Schema", "TICK_CDR", "POLL_CDR", "SAMPLE_CDR", "RECORDING_FORMAT", "schema_record"]

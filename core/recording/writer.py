@@ -69,7 +69,7 @@ import numpy as np
 from core import messages as M
 from core.jsonable import jsonable
 from core.recording import build as X
-from core.recording import codec
+from core.recording import cdr, codec
 from core.recording.base import EngineRecorder, FrameSelection
 from core.recording import schemas as S
 
@@ -254,6 +254,10 @@ class McapRecorder(LoopPaced, FrameSelection, EngineRecorder):
     #: the sonar image as PNG (``foxglove.CompressedImage``, encoded without the GIL), else raw
     #: (``foxglove.RawImage``: the lockstep run's process recorder, core.recording.process)
     png_images = True
+    #: the tick, the poll and the DVL, gyro, attitude and depth samples as CDR (``ros2msg``
+    #: schemas, ``S.RECORDING_FORMAT`` 2); False: every message JSON, as recordings before them
+    #: (format 1: the JSON encoders kept for it, and a test's reference for the CDR path)
+    cdr_messages = True
     #: written by a writer thread of its own (the loop only queues); False: by whoever feeds it,
     #: in that thread, item by item (:meth:`_write_item`, :meth:`_after_batch`): the lockstep
     #: run's child process (core.recording.process), which has nothing else to do
@@ -474,12 +478,11 @@ class McapRecorder(LoopPaced, FrameSelection, EngineRecorder):
     def _channel(self, topic: str, schema: dict) -> int:
         cid = self._channels.get(topic)
         if cid is None:
-            name = schema["title"]
+            name, encoding, data, message_encoding = S.schema_record(schema)
             if name not in self._schemas:
-                self._schemas[name] = self._w.register_schema(
-                    name=name, encoding="jsonschema", data=S.schema_data(schema))
+                self._schemas[name] = self._w.register_schema(name=name, encoding=encoding, data=data)
             cid = self._channels[topic] = self._w.register_channel(
-                topic=topic, message_encoding="json", schema_id=self._schemas[name])
+                topic=topic, message_encoding=message_encoding, schema_id=self._schemas[name])
             if topic == S.IMAGE_TOPIC:
                 # a sonar image's base64 (or PNG) does not compress: LZ4 bought 0.3 % of it for
                 # most of its time (docs/PERFORMANCE.md), so each goes in a chunk of its own (_msgs)
@@ -679,6 +682,8 @@ class McapRecorder(LoopPaced, FrameSelection, EngineRecorder):
         self._await_window()
         try:
             if not self._tf_done:
+                # the file's format (each channel declares its encoding; this says which are CDR)
+                self._w.add_metadata(name="recording", data=recording_format(self.cdr_messages))
                 t0 = self._anchor[1] if self._anchor is not None else getattr(self._engine, "t", 0.0)
                 self._msg(S.TF_TOPIC, S.FRAME_TRANSFORM_SCHEMA, t0, X.view_transform(self._log_ns(t0)))
                 self._tf_done = True
@@ -760,9 +765,19 @@ class McapRecorder(LoopPaced, FrameSelection, EngineRecorder):
             return
         try:
             self._msgs(item_messages(item, self._log_ns, self._await_window, src=self.path,
-                                     line=lambda: self._seq, png=self.png_images))
+                                     line=lambda: self._seq, png=self.png_images, binary=self.cdr_messages))
         finally:  # its frames free their places, written or not (a lossless loop waits on them)
             self._pending_frames -= frames_in(item)
+
+
+def recording_format(binary: bool = True) -> dict:
+    """The ``recording`` metadata record: the file's format (``S.RECORDING_FORMAT``; 1, and a
+    file without the record: JSON messages only) and which topics' messages are CDR
+    (``ros2msg`` schemas), all others JSON (``jsonschema``)."""
+    if not binary:
+        return {"format": "1", "cdr": ""}
+    cdr_topics = [S.TICK_TOPIC, S.POLL_TOPIC, *(f"{S.INPUT}/{S.SAMPLE_TOPICS[n]}" for n in S.SAMPLE_CDR)]
+    return {"format": str(S.RECORDING_FORMAT), "cdr": " ".join(cdr_topics)}
 
 
 def log_time_ns(anchor: tuple, t: Any, last: int) -> int:
@@ -804,7 +819,7 @@ def _nothing() -> None:
 
 
 def item_messages(item: tuple, log_ns: Any, pause: Any = _nothing, want: Any = _always,
-                  src: str = "", line: Any = lambda: 0, png: bool = False) -> Any:
+                  src: str = "", line: Any = lambda: 0, png: bool = False, binary: bool = True) -> Any:
     """The messages of one item the loop handed over, as a recording holds them.
 
     The one home of a trial's message building: the MCAP writer writes what this yields, the
@@ -835,6 +850,10 @@ def item_messages(item: tuple, log_ns: Any, pause: Any = _nothing, want: Any = _
         thread encodes it without the GIL in the loop's idle time and keeps a real sonar's
         long, mostly dark frames several times smaller; else raw (``foxglove.RawImage``), a
         lockstep run's, whose writer has no idle time to give and 3 ms a frame to save.
+    binary : bool
+        The tick, the poll and the DVL, gyro, attitude and depth samples as CDR
+        (:mod:`core.recording.cdr`, ``ros2msg`` schemas); False: as JSON, as a recording of
+        format 1 holds them (the same records read back: :mod:`core.recording.reader`).
 
     Yields
     ------
@@ -848,7 +867,10 @@ def item_messages(item: tuple, log_ns: Any, pause: Any = _nothing, want: Any = _
     if what == "poll":
         _, t, armed, samples, dropped, skipped = item
         if want(S.POLL_TOPIC):
-            yield S.POLL_TOPIC, S.POLL_SCHEMA, t, X.poll_bytes(t, armed, len(samples), dropped, skipped), None
+            if binary:
+                yield S.POLL_TOPIC, S.POLL_CDR, t, cdr.poll_cdr(t, armed, len(samples), dropped, skipped), None
+            else:
+                yield S.POLL_TOPIC, S.POLL_SCHEMA, t, X.poll_bytes(t, armed, len(samples), dropped, skipped), None
         for s in samples:
             name = type(s).__name__
             if name == "SonarFrame":
@@ -868,7 +890,10 @@ def item_messages(item: tuple, log_ns: Any, pause: Any = _nothing, want: Any = _
             else:
                 topic = f"{S.INPUT}/{S.SAMPLE_TOPICS[name]}"
                 if want(topic):
-                    yield topic, S.SAMPLE_SCHEMAS[name], s.t, codec.sample_bytes(s), None
+                    if binary and name in S.SAMPLE_CDR:   # the high-rate samples: CDR
+                        yield topic, S.SAMPLE_CDR[name], s.t, cdr.sample_cdr(s), None
+                    else:
+                        yield topic, S.SAMPLE_SCHEMAS[name], s.t, codec.sample_bytes(s), None
     elif what == "encoded":   # messages built already (the lockstep child's, from the ring's rows)
         for m in item[2]:
             if want(m[0]):
@@ -881,11 +906,17 @@ def item_messages(item: tuple, log_ns: Any, pause: Any = _nothing, want: Any = _
         _, t, parts, to_record = item
         if want(S.TICK_TOPIC):
             rec = to_record(*parts)   # the record, or its message encoded (the lockstep child's)
-            yield S.TICK_TOPIC, S.TICK_SCHEMA, t, rec if rec.__class__ is bytes else X.tick_bytes(t, rec), None
+            if rec.__class__ is bytes:
+                yield S.TICK_TOPIC, S.TICK_CDR, t, rec, None
+            elif binary:
+                yield S.TICK_TOPIC, S.TICK_CDR, t, cdr.tick_cdr(t, rec), None
+            else:
+                yield S.TICK_TOPIC, S.TICK_SCHEMA, t, X.tick_bytes(t, rec), None
     elif what == "fix":
         _, fix, to_record = item
         if want(S.FIX_TOPIC) or want(S.SCENE_TOPIC):
-            yield from item_messages(("rec", "fix", fix.t, to_record(fix)), log_ns, pause, want, src, line)
+            yield from item_messages(("rec", "fix", fix.t, to_record(fix)), log_ns, pause, want, src, line,
+                                     binary=binary)
     elif what == "config":
         _, t, payload = item
         if want(S.CONFIG_TOPIC):
@@ -901,7 +932,11 @@ def item_messages(item: tuple, log_ns: Any, pause: Any = _nothing, want: Any = _
         rec = {"t": jsonable(t), "kind": kind, **jsonable(payload or {})}
         ns = log_ns(t)
         if kind == "tick":
-            yield S.TICK_TOPIC, S.TICK_SCHEMA, t, {k: v for k, v in rec.items() if k != "kind"}, None
+            if binary:
+                yield S.TICK_TOPIC, S.TICK_CDR, t, cdr.tick_cdr(rec["t"], {k: v for k, v in rec.items()
+                                                                          if k not in ("kind", "t")}), None
+            else:
+                yield S.TICK_TOPIC, S.TICK_SCHEMA, t, {k: v for k, v in rec.items() if k != "kind"}, None
         elif kind == "fix":
             points = X.fix_points(rec)   # the points' text, once for the two
             if want(S.FIX_TOPIC):

@@ -1,6 +1,7 @@
-"""The lockstep recorder's child writes a tick's message from the ring's row of numbers into a
-template (``core.recording.process._RingReader._tick_bytes``): the same bytes as ``json.dumps``
-of the tick's record (``core.recording.base.tick_record``) made JSON-safe, for every row."""
+"""The lockstep recorder's child writes a ring row's tick and poll as CDR in one ``struct`` pack
+(``core.recording.process._RingReader._row_spec``): the bytes of the tick's record
+(``core.recording.base.tick_record``) by ``core.recording.cdr.tick_cdr`` and of the poll's
+samples by ``item_messages``, for every row; read back, the JSON record made JSON-safe."""
 from __future__ import annotations
 
 import json
@@ -8,6 +9,7 @@ import math
 import random
 
 from core.jsonable import jsonable
+from core.recording import cdr
 from core.recording.base import estimate_record, tick_record
 from core.recording.process import _TICK_HEAD, _RingReader
 
@@ -18,7 +20,7 @@ _NAMES = {0: "wall_follow", 1: _ERROR_KEYS, 2: 'odd "100%" mode', 3: ("a%d", "b%
 
 def _reader() -> _RingReader:
     r = object.__new__(_RingReader)   # no ring: only the rows' decoding (names, templates)
-    r.names, r._ticks = dict(_NAMES), {}
+    r.names = dict(_NAMES)
     return r
 
 
@@ -40,49 +42,36 @@ def _row(rnd: random.Random, mode: int, keys: int, finite: bool) -> tuple:
     return tuple(row)
 
 
-def _expected(v: tuple) -> bytes:
-    """json.dumps of the tick's record as the loop's side builds it (NaN and infinities null)."""
+def _record(v: tuple) -> dict:
+    """The tick's message as the loop's side builds its record, ``{"t", **record}``."""
     est = estimate_record(*v[10:24]) if v[9] else None
     none = int(v[32])
     ev = [None if none >> i & 1 else e for i, e in enumerate(v[28:32])]
     rec = tick_record(_NAMES[int(v[2])], tuple(int(c) for c in v[4:9]), est, list(v[24:28]),
                       dict(zip(_NAMES[int(v[3])], ev)))
-    return json.dumps({"t": jsonable(v[1]), **jsonable(rec)}, separators=(",", ":"),
-                      allow_nan=False).encode()
+    return {"t": v[1], **rec}
 
 
-def test_a_ticks_message_from_its_row_is_json_dumps_of_its_record():
-    """2000 rows of finite numbers (signed zeros, subnormals, 3e300), without an estimate or
-    with errors None: every message byte for byte json.dumps's, written by the template."""
+def _expected(v: tuple) -> bytes:
+    """The tick's CDR as the writer thread writes it from its record."""
+    rec = _record(v)
+    return cdr.tick_cdr(rec.pop("t"), rec)
+
+
+def test_a_ticks_cdr_reads_back_as_its_record_made_json_safe():
+    """4000 rows (signed zeros, subnormals, 3e300, NaN and infinities, no estimate, errors None,
+    names holding a format's marks): the tick's CDR read back is its record as strict JSON
+    gives it (json.dumps of it made JSON-safe, loaded), NaN and infinities None."""
     rnd, r = random.Random(25), _reader()
-    for i in range(2000):
-        v = _row(rnd, mode=(0, 2)[i % 2], keys=(1, 3)[i // 2 % 2], finite=True)
-        assert r._tick_bytes(v) == _expected(v), v
-    assert r._ticks and all(t is not None for t in r._ticks.values())   # the templates wrote them
-
-
-def test_a_tick_with_a_nan_or_an_infinity_takes_the_record_and_writes_null():
-    """Rows with NaN and infinities (an estimate without a fix, tau or errors not finite):
-    the same bytes as json.dumps of the record made JSON-safe (null for each)."""
-    rnd, r = random.Random(7), _reader()
-    seen_null = 0
-    for i in range(2000):
-        v = _row(rnd, mode=0, keys=(1, 3)[i % 2], finite=False)
-        got = r._tick_bytes(v)
-        assert got == _expected(v), v
-        seen_null += b"null" in got
-    assert seen_null > 500
-
-
-def test_a_name_holding_a_marks_text_is_written_from_its_record():
-    """A mode or an error key whose text is a template's mark: no template (the marks could
-    not be told apart), the message from the record, the same bytes."""
-    rnd, r = random.Random(3), _reader()
-    for mode, keys in ((4, 1), (0, 5)):
-        for _ in range(50):
-            v = _row(rnd, mode=mode, keys=keys, finite=True)
-            assert r._tick_bytes(v) == _expected(v)
-    assert set(r._ticks.values()) == {None}
+    nulls = 0
+    for i in range(4000):
+        v = _row(rnd, mode=(0, 2, 4)[i % 3], keys=(1, 3, 5)[i // 3 % 3], finite=i % 2 == 0)
+        want = json.loads(json.dumps(jsonable(_record(v)), allow_nan=False))
+        got = cdr.tick_from_cdr(r._tick_bytes(v))
+        assert got == want, v
+        assert list(got) == list(want) and list(got["errors"]) == list(want["errors"])
+        nulls += None in got["tau"]
+    assert nulls > 200
 
 
 def _poll_row(rnd: random.Random, classes: tuple, finite: bool) -> tuple[list, list]:
@@ -110,7 +99,7 @@ def test_a_polls_messages_from_its_row_are_those_of_its_samples():
     from core import messages as M
     from core.recording.writer import item_messages, message_bytes
     r = _reader()
-    r._sigs, r._polls, r._bool_at = {}, {}, {}
+    r._sigs = {}
     sigs = {10: (M.DvlSample, M.GyroSample, M.AttitudeSample, M.DepthSample),
             11: (M.GyroSample, M.GyroSample), 12: (M.DepthSample,)}
     r.names.update(sigs)
@@ -122,14 +111,10 @@ def test_a_polls_messages_from_its_row_are_those_of_its_samples():
         t, armed = rnd.uniform(0.0, 300.0), rnd.random() < 0.5
         msgs = r._poll_msgs(sig, 0, t, armed)
         want = list(item_messages(("poll", t, armed, tuple(samples), 0, 0), lambda t: 0))
-        if msgs is None:   # not all finite: the poll goes with its samples, rebuilt from the row
-            msgs = list(item_messages(("poll", t, armed, r._samples(sig, 0), 0, 0), lambda t: 0))
-            assert [(*m[:2], repr(m[2]), message_bytes(m[3])) for m in msgs] == [
-                (*m[:2], repr(m[2]), message_bytes(m[3])) for m in want]
-            continue
+        assert [(*m[:2], repr(m[2]), m[3]) for m in msgs] == [(*m[:2], repr(m[2]), message_bytes(m[3]))
+                                                              for m in want]
         encoded += 1
-        assert [(*m[:2], repr(m[2]), m[3]) for m in msgs] == [(*m[:2], repr(m[2]), m[3]) for m in want]
-    assert 1000 <= encoded < 1500   # the finite ones written from templates, the rest as before
+    assert encoded == 1500
 
 
 class _Taken:
@@ -157,16 +142,16 @@ class _Taken:
 
 def test_a_tick_row_with_its_poll_read_from_the_ring_gives_its_parts_messages():
     """Ticks with their polls in a ring (finite and not, four sample layouts, modes and errors'
-    keys whose names hold marks): what ``read`` writes, a row's poll and tick in one format,
+    keys whose names hold marks): what ``read`` writes, a row's poll and tick in one pack,
     is topic for topic, time for time and byte for byte the poll's messages from its samples
-    (``item_messages``) and json.dumps of the tick's record."""
+    (``item_messages``) and the tick's CDR of its record (``cdr.tick_cdr``)."""
     import struct
     from core import messages as M
     from core.recording import schemas as S
     from core.recording.process import _RING_AT, _RingReader as R
     from core.recording.writer import item_messages, message_bytes
     r = _reader()
-    r._sigs, r._polls, r._bool_at, r._rows, r._keys, r.pixels = {}, {}, {}, {}, {}, {}
+    r._sigs, r._rows, r._keys, r.pixels = {}, {}, {}, {}
     sigs = {10: (M.DvlSample, M.GyroSample, M.AttitudeSample, M.DepthSample),
             11: (M.GyroSample, M.GyroSample), 12: (M.DepthSample,), 13: (M.AttitudeSample, M.GyroSample)}
     r.names.update(sigs)
@@ -182,12 +167,11 @@ def test_a_tick_row_with_its_poll_read_from_the_ring_gives_its_parts_messages():
         records.append(_TICK_HEAD.pack(*v) + struct.pack(f"<{len(prow)}d", *prow))
         want += [(m[0], m[1]["title"], repr(m[2]), message_bytes(m[3]))
                  for m in item_messages(("poll", pt, armed, tuple(samples), 0, 0), lambda t: 0)]
-        want.append((S.TICK_TOPIC, S.TICK_SCHEMA["title"], repr(v[1]), _expected(tuple(v))))
+        want.append((S.TICK_TOPIC, S.TICK_CDR.title, repr(v[1]), _expected(tuple(v))))
         counts += [1 + len(samples), 1]   # the poll's item (it and its samples), the tick's
     ring = b"".join(records)
     r.mm, r.size, r.tail, r.rec = bytearray(_RING_AT) + bytearray(ring) + bytearray(8), 1 << 30, 0, _Taken()
     R.read(r, len(ring))
     assert r.rec.got == want
     assert r.rec.counts == counts
-    made = [x for x in r._rows.values() if x is not None]
-    assert made and None in r._rows.values()   # rows written in one format, and names that could not be
+    assert len(r._rows) >= 8   # a layout a key (mode, errors' keys, estimate, Nones, classes, counts)

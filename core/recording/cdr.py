@@ -1,0 +1,294 @@
+"""The high-rate channels' messages as ROS 2's CDR: the tick, the poll and the DVL, gyro,
+attitude and depth samples (docs/RECORDINGS.md, "Encodings").
+
+A message is CDR as ROS 2 writes it (XCDR1, little endian: the 4-byte encapsulation header
+``00 01 00 00``, then each field aligned to its size counted from after the header) of its
+``ros2msg`` schema (:mod:`core.recording.schemas`: ``TICK_CDR``, ``POLL_CDR``,
+``SAMPLE_CDR``), so Foxglove, ``ros2 bag`` and ``mcap-ros2-support`` read it. What the JSON
+message holds as null (a float with no value) is NaN here; a tick's estimate that is None is
+its ``has_estimate`` flag false, its errors' names an array beside their values.
+
+Each layout is fixed once the variable parts are (a tick's errors' names and mode): a message is
+one ``struct`` pack of its numbers (the lockstep recorder's child packs a ring row's messages
+so: :mod:`core.recording.process`), and reads back with one unpack. :func:`decode` gives the
+record the JSON message gives (the same dict, key for key, a non-finite number None), so what
+reads a recording (replay, the player, export, the console) does not know which it was.
+"""
+from __future__ import annotations
+
+import math
+import struct
+from typing import Any, Callable
+
+from core.recording import schemas as S
+from core.recording.base import ESTIMATE_FIELDS, SAMPLE_DEVICES
+
+#: CDR's encapsulation header, little endian (ROS 2's ``CDR_LE``), and as a ``<I`` it packs from
+HEADER = b"\x00\x01\x00\x00"
+HEADER_U32 = struct.unpack("<I", HEADER)[0]
+_NAN = math.nan
+_isfinite = math.isfinite
+#: the estimate's floats (all its fields but valid), in the schema's order
+EST_FLOATS = ESTIMATE_FIELDS[:-1]
+_SIZE = {"d": 8, "I": 4, "?": 1}
+
+
+class CdrError(ValueError):
+    """A CDR message that does not read as its schema (cut short, a count past its end, another
+    encapsulation, a string not terminated): what and where."""
+
+
+def layout(codes: str, at: int = 0) -> tuple[str, int]:
+    """The ``struct`` format (after ``<I``, the header) of fields of these codes (``d``
+    float64, ``I`` uint32, ``?`` bool) starting at byte ``at`` after the header, each aligned
+    to its size as CDR has it, and the byte after the last."""
+    out = []
+    for c in codes:
+        size = _SIZE[c]
+        pad = -at % size
+        if pad:
+            out.append(f"{pad}x")
+        out.append(c)
+        at += pad + size
+    return "".join(out), at
+
+
+def _f(v: Any) -> float:
+    """A JSON record's number as a float64: None (null) is NaN."""
+    return _NAN if v is None else float(v)
+
+
+def _n(v: float) -> float | None:
+    """A float64 read back as the JSON record has it: NaN and infinities None."""
+    return v if _isfinite(v) else None
+
+
+# --------------------------------------------------------------------------------- the tick
+#: the tick's numbers before its errors: header, t, the estimate's 13 floats and valid,
+#: has_estimate, tau (4), the samples' counts (5), the errors' count
+_TICK_CODES = "d" + "d" * len(EST_FLOATS) + "??" + "dddd" + "IIIII" + "I"
+_TICK_FMT, _TICK_AT = layout(_TICK_CODES)
+assert _TICK_AT % 8 == 0   # the errors' float64s follow without padding, whatever their count
+_TICK_HEADS = [struct.Struct("<I" + _TICK_FMT + "d" * n) for n in range(9)]
+_TICK_HEAD = _TICK_HEADS[0]
+_NO_EST = (_NAN,) * len(EST_FLOATS) + (False,)
+
+
+def _string(s: str, at: int) -> bytes:
+    """A CDR string at byte ``at`` (after the header): aligned to 4, its length with the NUL,
+    its UTF-8, the NUL."""
+    b = s.encode()
+    return b"\x00" * (-at % 4) + struct.pack("<I", len(b) + 1) + b + b"\x00"
+
+
+_TAILS: dict[tuple, bytes] = {}
+
+
+def tick_tail(mode: str, names: tuple) -> bytes:
+    """A tick's texts after its numbers (its mode, its errors' names), the same bytes for every
+    tick of that mode and errors' keys (they start 4-aligned whatever the errors' count)."""
+    key = (mode, names)
+    got = _TAILS.get(key)
+    if got is None:
+        at = _TICK_AT   # (mod 4: the errors' float64s keep it)
+        parts = [_string(mode, at)]
+        at += len(parts[0])
+        parts.append(b"\x00" * (-at % 4) + struct.pack("<I", len(names)))
+        at += len(parts[-1])
+        for name in names:
+            parts.append(_string(name, at))
+            at += len(parts[-1])
+        got = b"".join(parts)
+        if len(_TAILS) < 256:
+            _TAILS[key] = got
+    return got
+
+
+def tick_head(n_errors: int) -> struct.Struct:
+    """The ``struct`` of a tick's numbers with ``n_errors`` errors (:data:`_TICK_CODES`)."""
+    return _TICK_HEADS[n_errors] if n_errors < len(_TICK_HEADS) else struct.Struct(
+        "<I" + _TICK_FMT + "d" * n_errors)
+
+
+def tick_cdr(t: float, rec: dict) -> bytes:
+    """The ``sonarservo_msgs/msg/Tick`` message of the engine's tick record ``rec`` at core
+    time ``t`` (:func:`core.recording.base.tick_record`'s keys: mode, samples, estimate, tau,
+    errors).
+
+    Raises
+    ------
+    ValueError
+        A record with other keys, samples of other devices, an estimate of other fields or a
+        tau that is not 4 long (nothing of it would be left out silently).
+    """
+    if rec.keys() != _TICK_KEYS:
+        raise ValueError(f"a tick record's keys are {sorted(_TICK_KEYS)}, not {sorted(rec)}")
+    samples, est, errors, tau = rec["samples"], rec["estimate"], rec["errors"], rec["tau"]
+    if tuple(samples) != SAMPLE_DEVICES:
+        raise ValueError(f"a tick record's samples are by {SAMPLE_DEVICES}, not {tuple(samples)}")
+    if est is None:
+        ev, has = _NO_EST, False
+    else:
+        if tuple(est) != ESTIMATE_FIELDS:
+            raise ValueError(f"a tick record's estimate has {ESTIMATE_FIELDS}, not {tuple(est)}")
+        ev, has = (*map(_f, list(est.values())[:-1]), bool(est["valid"])), True
+    if len(tau) != 4:
+        raise ValueError(f"a tick record's tau has 4 values, not {len(tau)}")
+    names = tuple(errors)
+    vals = tuple(map(_f, errors.values()))
+    return tick_head(len(vals)).pack(HEADER_U32, _f(t), *ev, has, *map(_f, tau), *samples.values(),
+                                     len(vals), *vals) + tick_tail(str(rec["mode"]), names)
+
+
+_TICK_KEYS = {"mode": 0, "samples": 0, "estimate": 0, "tau": 0, "errors": 0}.keys()
+
+
+def _read_string(data: bytes, at: int, what: str) -> tuple[str, int]:
+    """A CDR string at byte ``at`` of the message (the header counted): its text and the byte
+    after it."""
+    at += -(at - 4) % 4
+    if at + 4 > len(data):
+        raise CdrError(f"cut short before {what} (byte {at} of {len(data)})")
+    n = struct.unpack_from("<I", data, at)[0]
+    at += 4
+    if n == 0 or at + n > len(data):
+        raise CdrError(f"{what}: a string of {n} bytes at byte {at} runs past the message's {len(data)}")
+    if data[at + n - 1] != 0:
+        raise CdrError(f"{what}: its string at byte {at} is not NUL-terminated")
+    try:
+        return data[at:at + n - 1].decode(), at + n
+    except UnicodeDecodeError as exc:
+        raise CdrError(f"{what}: its string at byte {at} is not UTF-8 ({exc.reason})") from None
+
+
+def _check_header(data: bytes, need: int) -> None:
+    if len(data) < need:
+        raise CdrError(f"cut short: {len(data)} bytes, at least {need} expected")
+    if data[:4] != HEADER:
+        raise CdrError(f"its encapsulation header is {bytes(data[:4]).hex()}, not CDR little endian (00010000)")
+
+
+def tick_from_cdr(data: bytes) -> dict:
+    """The tick's JSON message (``{"t", "mode", "samples", "estimate", "tau", "errors"}``, a
+    non-finite number None) of a ``sonarservo_msgs/msg/Tick`` message.
+
+    Raises
+    ------
+    CdrError
+        Cut short, another encapsulation, an errors' count past its end or not its names'
+        count, a string not terminated or not UTF-8.
+    """
+    _check_header(data, _TICK_HEAD.size)
+    v = _TICK_HEAD.unpack_from(data, 0)
+    n = v[-1]
+    end = _TICK_HEAD.size + 8 * n
+    if end > len(data):
+        raise CdrError(f"error_values: {n} of them run past the message's {len(data)} bytes")
+    errs = struct.unpack_from(f"<{n}d", data, _TICK_HEAD.size)
+    mode, at = _read_string(data, end, "mode")
+    at += -(at - 4) % 4
+    if at + 4 > len(data):
+        raise CdrError(f"cut short before error_names (byte {at} of {len(data)})")
+    k = struct.unpack_from("<I", data, at)[0]
+    if k != n:
+        raise CdrError(f"error_names: {k} names for {n} error_values")
+    at += 4
+    names = []
+    for i in range(k):
+        name, at = _read_string(data, at, f"error_names[{i}]")
+        names.append(name)
+    ne = len(EST_FLOATS)
+    est = None
+    if v[2 + ne + 1]:
+        est = dict(zip(EST_FLOATS, map(_n, v[2:2 + ne])))
+        est["valid"] = v[2 + ne]
+    at = 2 + ne + 2
+    return {"t": _n(v[1]), "mode": mode,
+            "samples": dict(zip(SAMPLE_DEVICES, v[at + 4:at + 9])), "estimate": est,
+            "tau": list(map(_n, v[at:at + 4])),
+            "errors": dict(zip(names, map(_n, errs)))}
+
+
+# -------------------------------------------------------------- the poll and the samples
+def _fixed(fields: tuple[tuple[str, str], ...]) -> tuple[struct.Struct, tuple[str, ...], tuple[bool, ...]]:
+    """A message of fixed fields ``(name, code)``: its struct (the header first), names and
+    which are floats."""
+    fmt, _ = layout("".join(c for _, c in fields))
+    return (struct.Struct("<I" + fmt), tuple(n for n, _ in fields), tuple(c == "d" for _, c in fields))
+
+
+POLL = _fixed((("t", "d"), ("armed", "?"), ("n", "I"), ("frames_dropped", "I"), ("frames_skipped", "I")))
+
+
+def poll_cdr(t: float, armed: bool, n: int, dropped: int, skipped: int) -> bytes:
+    """The ``sonarservo_msgs/msg/Poll`` message."""
+    return POLL[0].pack(HEADER_U32, _f(t), bool(armed), int(n), int(dropped), int(skipped))
+
+
+def _sample_layouts() -> dict:
+    from dataclasses import fields
+    from core import messages as M
+    out = {}
+    for name in S.SAMPLE_CDR:
+        cls = getattr(M, name)
+        fs = tuple((f.name, "?" if f.type in ("bool", bool) else "d") for f in fields(cls))
+        out[name] = _fixed(fs)
+    return out
+
+
+#: per CDR sample class name: its struct, its fields' names, which are floats
+SAMPLES = _sample_layouts()
+_getters: dict[type, Callable] = {}
+
+
+def sample_cdr(s: Any) -> bytes:
+    """The CDR message of a DVL, gyro, attitude or depth sample (``S.SAMPLE_CDR``): its fields
+    in order, a float NaN where its JSON is null."""
+    cls = type(s)
+    get = _getters.get(cls)
+    if get is None:
+        import operator
+        names = SAMPLES[cls.__name__][1]
+        get = _getters[cls] = operator.attrgetter(*names) if len(names) > 1 else (lambda o: (getattr(o, names[0]),))
+    st, _, floats = SAMPLES[cls.__name__]
+    return st.pack(HEADER_U32, *[float(v) if f else bool(v) for v, f in zip(get(s), floats)])
+
+
+def _fixed_decoder(spec: tuple) -> Callable[[bytes], dict]:
+    st, names, floats = spec
+    size, any_bool = st.size, not all(floats)
+
+    def decode(data: bytes) -> dict:
+        if len(data) != size or data[:4] != HEADER:
+            _check_header(data, size)
+            raise CdrError(f"{len(data)} bytes, not its {size}")
+        v = st.unpack_from(data, 0)[1:]
+        if any_bool:
+            vf = [x for x, f in zip(v, floats) if f]
+        else:
+            vf = v
+        if _isfinite(sum(vf)):   # (a NaN or an infinity makes the sum one)
+            return dict(zip(names, v))
+        return dict(zip(names, [_n(x) if f else x for x, f in zip(v, floats)]))
+    return decode
+
+
+#: per CDR schema name: its message's decoder (bytes -> the JSON message's dict)
+DECODERS: dict[str, Callable[[bytes], dict]] = {
+    S.TICK_CDR.title: tick_from_cdr,
+    S.POLL_CDR.title: _fixed_decoder(POLL),
+    **{S.SAMPLE_CDR[name].title: _fixed_decoder(spec) for name, spec in SAMPLES.items()}}
+
+
+def decode(schema: str, data: bytes) -> dict:
+    """The JSON message's dict of a CDR message of the schema named ``schema``.
+
+    Raises
+    ------
+    CdrError
+        A schema this software has no decoder for, or a message that does not read as it.
+    """
+    dec = DECODERS.get(schema)
+    if dec is None:
+        raise CdrError(f"no decoder for the schema {schema!r}")
+    return dec(data)
