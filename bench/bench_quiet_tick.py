@@ -28,7 +28,8 @@ import numpy as np
 from numba import njit
 
 from core.engine import Engine
-from core.engine.stretch import QUIET, quiet_tick_nb, rows_of_samples
+from core.engine.stretch import QUIET, quiet_tick_nb
+from core.sample_rows import rows_of_samples
 from sim.scenario import build, load_scenario
 
 _cpu = time.thread_time

@@ -49,18 +49,15 @@ import numpy as np
 from numba import njit
 
 from core.fossen import J1_rows_nb, wrap
-from core.messages import AttitudeSample, DepthSample, DvlSample, GyroSample, Sample, slot_maker
+from core.messages import DepthSample, Sample, slot_maker
+from core.sample_rows import ROW_COLUMNS, samples_of_rows
 from core.validate import ParameterError, bounded, flag, number, vector
 from sim.dynamics import wrap_nb
 from sim.waves import wave_pressure_head_nb
 from sim.world import World
 
-#: the samples' makers: ``GyroSample(t, r, valid)`` etc., every field positional, in about half
-#: the dataclass's ``__init__`` (:func:`core.messages.slot_maker`; a gyro sample is made every
-#: 10 ms)
-_dvl_sample = slot_maker(DvlSample)
-_gyro_sample = slot_maker(GyroSample)
-_attitude_sample = slot_maker(AttitudeSample)
+#: the depth sample's maker, every field positional, in about half the dataclass's ``__init__``
+#: (:func:`core.messages.slot_maker`; the rows' samples: core.sample_rows.samples_of_rows)
 _depth_sample = slot_maker(DepthSample)
 
 __all__ = ["EARTH_RATE", "SensorConfig", "SensorSuite"]
@@ -216,11 +213,11 @@ _NOISE = ((4, 1), (2, 0), (3, 0), (1, 0))
  _ATT_RP, _ATT_YAW, _DEPTH_SD, _DEPTH_MX, _DEPTH_MY, _DEPTH_MZ, _DEPTH_CO,
  _FLOOR, _HEAD, _HAS_PREV, _PREV_MS, _PREV_X) = range(29)
 _ST_SIZE = _PREV_X + 12
-#: the columns of a sample's row in :func:`sensor_ticks_nb`'s output: the sensor (its place in
-#: :data:`SENSORS`), its time s, then its fields (DVL: u, v, w, altitude, valid; gyro: r;
-#: attitude: phi, theta, psi; depth: z, and without its noise (the wave head to add): the
-#: noise, x, y); the last column the tick's index in the call
-_ROW = 8
+#: the columns of a sample's row in :func:`sensor_ticks_nb`'s output (core.sample_rows' layout):
+#: the sensor (its place in :data:`SENSORS`), its time s, then its fields (DVL: u, v, w, altitude,
+#: valid; gyro: r; attitude: phi, theta, psi; depth: z, and without its noise (the wave head to
+#: add): the noise, x, y); the last column the tick's index in the call
+_ROW = ROW_COLUMNS
 #: the columns of the sensors' schedule ``sched`` (int): period ms (0: off), next firing time
 #: ms (-1: not yet called), and where its noise rows left are in the flat ``noise``: the next
 #: row's start, the end, the row's width
@@ -570,24 +567,9 @@ class SensorSuite:
         of :data:`_ROW`), in their order: :meth:`samples_after`'s. ``head``: whether the depth rows are
         left without the waves' dynamic head (:meth:`_depth_with_head`); None: as this
         suite's rows are (a stretch's kit gives them finished: False)."""
-        samples: list[Sample] = []
-        append = samples.append
         if head is None:
             head = self._head
-        for r in out[:m].tolist():              # the sample objects of the rows
-            j = r[0]
-            if j == 1.0:
-                append(_gyro_sample(r[1], r[2], True))      # valid
-            elif j == 2.0:
-                append(_attitude_sample(r[1], r[2], r[3], r[4]))
-            elif j == 3.0:
-                append(_depth_sample(r[1], r[2]) if not head else self._depth_with_head(r))
-            elif r[6]:
-                append(_dvl_sample(r[1], r[2], r[3], r[4], True, r[5]))
-            else:
-                nan = math.nan
-                append(_dvl_sample(r[1], nan, nan, nan, False, nan))     # no bottom lock
-        return samples
+        return samples_of_rows(out, m, self._depth_with_head if head else None)
 
     def tick_ends(self, n: int) -> list[int]:
         """After :meth:`sample_ticks` of ``n`` ticks: the index after each tick's last sample."""

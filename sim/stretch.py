@@ -50,6 +50,7 @@ from numba import njit
 from core.clock import run_lockstep as run_per_tick
 from core.engine.stretch import BREAK_HEALTH, K_T, quiet_tick_nb, stretch_enabled
 from core.link import make_safe
+from core.sample_rows import ROW_COLUMNS
 from sim.simulator import SK_BUF, kit_time_nb, send_tau_nb, sim_tick_nb
 
 #: the longest stretch, ticks (its records' block; the run's block flush bounds it too)
@@ -64,9 +65,8 @@ RECORD_WIDTH = len(RECORD_COLUMNS)
 #: sonar's run: never a kit), a stretch is asked for once every as many ticks until one runs (each ask costs ~10-20 us of Python; a tick not asked is always exact:
 #: the per-tick path)
 IDLE_TICKS = 50
-#: the sensors' rows one control period may write at most (sim.sensors' _ROW layout, 8 floats)
+#: the sensors' rows one control period may write at most (core.sample_rows' layout)
 ROWS_PER_TICK = 64
-ROW_WIDTH = 8
 
 
 @dataclass
@@ -282,7 +282,7 @@ def _run(engine: Any, link: Any, kits: _Kits, n: int, period: float,
     room_of = on_tick.stretch_room if on_tick is not None else None
     on_stretch = on_tick.on_stretch if on_tick is not None else None
     state = link.sim.state_view
-    rows = np.empty((ROWS_PER_TICK, ROW_WIDTH))
+    rows = np.empty((ROWS_PER_TICK, ROW_COLUMNS))
     recs = np.empty((STRETCH_MAX, RECORD_WIDTH))
     out = np.zeros(3, dtype=np.int64)
     tau = np.zeros(4)

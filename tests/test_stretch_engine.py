@@ -20,9 +20,9 @@ import core.engine.stretch as stretch
 from core.engine import Engine
 from core.engine.state import snapshot
 from core.fusion import _HEAD, _N
-from core.engine.stretch import (BREAK_HEALTH, BREAK_INTAKE, BREAK_LAW, BREAK_LOOK, QUIET,
-                                 rows_of_samples, samples_of_rows)
+from core.engine.stretch import BREAK_HEALTH, BREAK_INTAKE, BREAK_LAW, BREAK_LOOK, QUIET
 from core.messages import AttitudeSample, DepthSample, DvlSample, GyroSample
+from core.sample_rows import rows_of_samples, samples_of_rows
 from sim.faults import parse_faults
 from core.modes import FAILSAFE, LOST_WALL, TOO_NEAR, WALL_END as WALL_END_MODE
 from sim.scenario import WALL_END, build, load_scenario, parse_scenario

@@ -68,7 +68,7 @@ def warm_laws() -> None:
 def warm_stretch() -> None:
     """The engine's compiled quiet tick (core.engine.stretch.quiet_tick_nb) with the kit's
     types: a calm SERVOING run at fix fidelity fed through ``Engine.quiet_tick``."""
-    from core.engine.stretch import rows_of_samples
+    from core.sample_rows import rows_of_samples
     sim, link, cfg = build(load_scenario("paper-calm"), 1, fidelity="fix")
     eng = Engine(link, cfg)
     eng.command({"op": "arm"})

@@ -60,11 +60,11 @@ from numba import njit
 from core.clock import warm_engine
 from core.engine.stretch import quiet_tick_nb, stretch_enabled
 from core.jsonable import jsonable
-from core.messages import AttitudeSample, DepthSample, DvlSample, GyroSample
 from core.recording import codec
 from core.recording.base import EngineRecorder
 from core.recording import schemas as S
 from core.recording.reader import RecordingReadError, gc_paused, read_recording
+from core.sample_rows import ROW_COLUMNS, sample_row
 
 #: damage lines the text report shows (the JSON report has them all)
 DAMAGE_SHOWN = 10
@@ -251,37 +251,6 @@ def _t_text(d: Any, m: Any) -> str:
     if isinstance(t, (int, float)) and math.isfinite(t):
         return f"{t:.3f} s"
     return f"log time {m.log_time} ns"
-
-#: the columns of a sample's row, the layout of the simulator's sensors' rows
-#: (``sim.sensors``) that the engine's quiet tick takes (``Engine.quiet_tick``): column 0 the
-#: kind (0 DVL, 1 gyro, 2 attitude, 3 depth), 1 the time (s), then the values (DVL u, v, w m/s
-#: and altitude m; gyro r rad/s; attitude phi, theta, psi rad; depth z m), column 6 the DVL's
-#: bottom lock (1.0 valid); the others 0
-ROW_COLUMNS = 8
-_NAN = math.nan
-
-
-def sample_row(s: Any) -> tuple | None:
-    """The row of the recorded sample ``s`` (:data:`ROW_COLUMNS` floats), or None when a row
-    cannot carry it exactly: a sample of another kind (a frame, the autopilot's state or text,
-    a device's refusal), a gyro sample marked invalid (a row's gyro is valid), a DVL sample
-    whose lock is not a plain bool, or an invalid one with a velocity or altitude that is a
-    number (an invalid row's are NaN). A row gives back a sample equal to ``s`` field by
-    field (its floats to the bit; ``tests/test_replay_quiet.py``)."""
-    typ = type(s)
-    if typ is GyroSample:
-        return (1.0, s.t, s.r, 0.0, 0.0, 0.0, 0.0, 0.0) if s.valid is True else None
-    if typ is DvlSample:
-        if s.valid is True:
-            return (0.0, s.t, s.u, s.v, s.w, s.altitude, 1.0, 0.0)
-        if s.valid is False and s.u != s.u and s.v != s.v and s.w != s.w and s.altitude != s.altitude:
-            return (0.0, s.t, _NAN, _NAN, _NAN, _NAN, 0.0, 0.0)
-        return None
-    if typ is AttitudeSample:
-        return (2.0, s.t, s.phi, s.theta, s.psi, 0.0, 0.0, 0.0)
-    if typ is DepthSample:
-        return (3.0, s.t, s.z, 0.0, 0.0, 0.0, 0.0, 0.0)
-    return None
 
 
 def tick_rows(ticks: list[_Tick]) -> tuple[np.ndarray, np.ndarray]:

@@ -24,12 +24,10 @@ the errors dict, ``tau``, the loop statistics, the journal's segment time) are m
 its end or break, by ``Engine.end_stretch()``, from the kit's arrays; ``Engine.snapshot()``
 and a recording's records then see exactly what the per-tick path leaves.
 
-The sample rows (``rows[:m]``, float64 ``(>= m, 8)``): the layout of ``sim.sensors``' rows
+The sample rows (``rows[:m]``, float64 ``(>= m, 8)``): the layout of :mod:`core.sample_rows`
 (column 0 the kind: 0 DVL, 1 gyro, 2 attitude, 3 depth; column 1 the time, s; then the
-values as the samples carry them: DVL u, v, w (m/s), altitude (m), column 6 its bottom lock
-(1.0 valid); gyro r (rad/s, always valid); attitude phi, theta, psi (rad); depth z (m, the
-reading as its DepthSample has it); column 7 is not read). :func:`samples_of_rows` makes the
-sample objects of rows (the Python path's), :func:`rows_of_samples` the rows of samples.
+values as the samples carry them; column 7 is not read), whose ``samples_of_rows`` makes the
+sample objects of rows (the Python path's) and ``rows_of_samples`` the rows of samples.
 
 What breaks a stretch (the tick goes to Python at that stage, :data:`STAGES`):
 
@@ -89,6 +87,7 @@ from core.fusion import (_AGE, _DR, _T, _CODE, _PSI, _R, _THETA, _PHI, _U, _V, _
                          _W, _X, _YDOT, _Z, DEPTH_FIRST, DEPTH_IN_GATE, depth_gate,
                          intake_attitude, intake_dvl, intake_gyro, propagate_state)
 from core.messages import AttitudeSample, DepthSample, DvlSample, GyroSample, slot_maker
+from core.sample_rows import KIND_ATT, KIND_DEPTH, KIND_DVL, KIND_GYRO, ROW_COLUMNS, samples_of_rows
 from core.tuning import segment_update
 
 #: the stage codes of :func:`quiet_tick_nb` (0: the tick done quiet)
@@ -98,10 +97,6 @@ STAGES = {BREAK_INTAKE: "intake (nothing done)", BREAK_PROPAGATE: "the estimate"
           BREAK_CALM: "the mode ladder", BREAK_LOOK: "the surge look's news",
           BREAK_LAW: "after the law (saturation, a non-finite thrust)",
           BREAK_HEALTH: "the health check due (the estimate made)"}
-
-#: the sample rows' columns (sim.sensors' layout)
-ROW_COLUMNS = 8
-KIND_DVL, KIND_GYRO, KIND_ATT, KIND_DEPTH = 0.0, 1.0, 2.0, 3.0
 
 # The kit's figures and state ``ke`` (float64): the calm's watches, the navigation devices'
 # last sample times, the health check's, the surge look's, the setpoint and period, the
@@ -309,54 +304,6 @@ _dvl_sample = slot_maker(DvlSample)
 _gyro_sample = slot_maker(GyroSample)
 _attitude_sample = slot_maker(AttitudeSample)
 _depth_sample = slot_maker(DepthSample)
-
-
-def sample_of_row(r: list) -> DvlSample | GyroSample | AttitudeSample | DepthSample:
-    """The sample object of one row (a list of its 8 floats), as the simulator's sensors
-    make it (an invalid DVL's velocity and altitude NaN)."""
-    j = r[0]
-    if j == KIND_GYRO:
-        return _gyro_sample(r[1], r[2], True)
-    if j == KIND_ATT:
-        return _attitude_sample(r[1], r[2], r[3], r[4])
-    if j == KIND_DEPTH:
-        return _depth_sample(r[1], r[2])
-    if j == KIND_DVL:
-        if r[6]:
-            return _dvl_sample(r[1], r[2], r[3], r[4], True, r[5])
-        nan = math.nan
-        return _dvl_sample(r[1], nan, nan, nan, False, nan)
-    raise ValueError(f"sample row of kind {j!r}: expected 0 (DVL), 1 (gyro), 2 (attitude) or "
-                     f"3 (depth)")
-
-
-def samples_of_rows(rows: np.ndarray, m: int) -> list:
-    """The sample objects of ``rows[:m]`` (what the link's ``poll`` returns for them)."""
-    return [sample_of_row(r) for r in rows[:m].tolist()]
-
-
-def rows_of_samples(samples, rows: np.ndarray | None = None) -> tuple[np.ndarray, int] | None:
-    """The rows of ``samples`` (DVL, gyro, attitude, depth samples; None if any other, or a
-    gyro sample marked invalid, which a row cannot say), into ``rows`` (grown if short) or a
-    new array. Returns (rows, m)."""
-    m = len(samples)
-    if rows is None or rows.shape[0] < m:
-        rows = np.zeros((max(16, m), ROW_COLUMNS))
-    for j, s in enumerate(samples):
-        typ = type(s)
-        if typ is DvlSample:
-            rows[j, :7] = (KIND_DVL, s.t, s.u, s.v, s.w, s.altitude, 1.0 if s.valid else 0.0)
-        elif typ is GyroSample:
-            if not s.valid:
-                return None
-            rows[j, :3] = (KIND_GYRO, s.t, s.r)
-        elif typ is AttitudeSample:
-            rows[j, :5] = (KIND_ATT, s.t, s.phi, s.theta, s.psi)
-        elif typ is DepthSample:
-            rows[j, :3] = (KIND_DEPTH, s.t, s.z)
-        else:
-            return None
-    return rows, m
 
 
 #: the environment variable that turns stretches off ("0") for every driver of the process
