@@ -22,11 +22,15 @@ of ``--repeats``.
 from __future__ import annotations
 
 import argparse
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 from numba import njit
 
+sys.path.insert(1, str(Path(__file__).resolve().parents[1] / "tests"))   # (tests/flights.py)
+from flights import Polled  # noqa: E402  (the tests' link wrapper: one home)
 from core.engine import Engine
 from core.engine.stretch import QUIET, quiet_tick_nb
 from core.sample_rows import rows_of_samples
@@ -47,25 +51,6 @@ def run_stretch(ek, rows, ms, ts, taus, recs) -> tuple:
         if code != QUIET:
             return i, code
     return len(ts), 0
-
-
-class Polled:
-    """The simulated link, its samples polled by the bench (the engine's ``poll`` returns
-    them when a tick goes the Python way)."""
-
-    def __init__(self, link) -> None:
-        self.__dict__["_link"] = link
-        self.__dict__["pending"] = None
-
-    def __getattr__(self, name):
-        return getattr(self._link, name)
-
-    def poll(self):
-        p = self.__dict__["pending"]
-        if p is None:
-            return self._link.poll()
-        self.__dict__["pending"] = None
-        return p
 
 
 def _engine(name: str, seed: int):

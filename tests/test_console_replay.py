@@ -14,6 +14,7 @@ from pathlib import Path
 import pytest
 from rich.console import Console
 
+from flights import session_recording_begun_mid_step
 from helpers import FakeClock
 from test_console import until, open_palette, palette_titles
 from test_recording_player import KX_AT_S, write_recording
@@ -282,15 +283,7 @@ def mid_session(tmp_path_factory) -> Path:
     """A recording begun in mid-session with the core's record command (test_engine_state's
     Session: paper-calm in a current): after x_d 3.0, psi_d 10 deg and kv 12 were set and with
     a step of x_d +0.3 m holding; it runs on through the step's end."""
-    from test_engine_state import Session
-    s = Session(tmp_path_factory.mktemp("mid_session"))
-    s.cmd({"op": "arm"})
-    s.run_to(4.0)
-    s.cmd({"op": "set", "values": {"x_d": 3.0, "kv": 12.0, "psi_d_deg": 10.0}})
-    s.run_to(5.0)
-    s.cmd({"op": "step", "key": "x_d", "size": 0.3, "hold_s": 2.0})
-    s.run_to(5.5)
-    assert s.svc.handle({"op": "record", "path": s.path.name})["ok"]
+    s = session_recording_begun_mid_step(tmp_path_factory.mktemp("mid_session"))
     s.run_to(9.0)
     s.svc.close_recording()
     return s.path

@@ -12,6 +12,7 @@ import struct
 import numpy as np
 import pytest
 
+from flights import session_recording_begun_mid_step
 from core.engine.stretch import BREAK_INTAKE, K_T
 from core.messages import AttitudeSample, DepthSample, DvlSample, GyroSample, SonarFrame
 from sim.experiments.run import run_scenario
@@ -64,15 +65,7 @@ def mid_session(tmp_path_factory):
     Session: paper-calm in a current, the sonar silent 9.5-13.5 s): setpoints and a gain set and
     a step test holding when it began; a gain set and a setpoint stepped while it records
     (commands between quiet runs); through a lost wall."""
-    from test_engine_state import Session
-    s = Session(tmp_path_factory.mktemp("mid_session"))
-    s.cmd({"op": "arm"})
-    s.run_to(4.0)
-    s.cmd({"op": "set", "values": {"x_d": 3.0, "kv": 12.0, "psi_d_deg": 10.0}})
-    s.run_to(5.0)
-    s.cmd({"op": "step", "key": "x_d", "size": 0.3, "hold_s": 2.0})
-    s.run_to(5.5)
-    assert s.svc.handle({"op": "record", "path": s.path.name})["ok"]
+    s = session_recording_begun_mid_step(tmp_path_factory.mktemp("mid_session"))
     s.run_to(8.0)
     s.cmd({"op": "set", "key": "kv", "value": 11.0})
     s.run_to(8.6)

@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 
 import core.engine.stretch as stretch
+from flights import Polled, untimed as _untimed
 from core.engine import Engine
 from core.engine.state import snapshot
 from core.fusion import _HEAD, _N
@@ -26,34 +27,6 @@ from core.sample_rows import rows_of_samples, samples_of_rows
 from sim.faults import parse_faults
 from core.modes import FAILSAFE, LOST_WALL, TOO_NEAR, WALL_END as WALL_END_MODE
 from sim.scenario import WALL_END, build, load_scenario, parse_scenario
-
-
-class Polled:
-    """The simulated link, its samples polled by the test (the engine's ``poll`` returns
-    them when a tick goes the Python way with them)."""
-
-    def __init__(self, link) -> None:
-        self.__dict__["_link"] = link
-        self.__dict__["pending"] = None
-
-    def __getattr__(self, name):
-        return getattr(self._link, name)
-
-    def poll(self):
-        p = self.__dict__["pending"]
-        if p is None:
-            return self._link.poll()
-        self.__dict__["pending"] = None
-        return p
-
-
-def _untimed(v):
-    """An encoded state without its timing figures (a fix's ``compute_ms``)."""
-    if isinstance(v, dict):
-        return {k: _untimed(x) for k, x in v.items() if k != "compute_ms"}
-    if isinstance(v, list):
-        return [_untimed(x) for x in v]
-    return v
 
 
 def fly(name, seconds: float, quiet: bool, faults=(), seed: int = 3, at=None,

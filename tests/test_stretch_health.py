@@ -22,6 +22,7 @@ from collections import Counter
 import numpy as np
 import pytest
 
+from flights import untimed as _untimed
 from core.engine import Engine
 from core.engine.state import snapshot
 from core.engine.stretch import BREAK_HEALTH, quiet_tick_nb
@@ -43,14 +44,6 @@ class Hidden:
 
     def __getattr__(self, name):
         return getattr(self._link, name)
-
-
-def _untimed(v):
-    if isinstance(v, dict):
-        return {k: _untimed(x) for k, x in v.items() if k != "compute_ms"}
-    if isinstance(v, list):
-        return [_untimed(x) for x in v]
-    return v
 
 
 def fly(faults: list, seconds: float, how: str, scenario: str = "paper-calm",

@@ -266,7 +266,7 @@ def _fly_with_health(stretch: bool, faults: list, seconds: float, stale_s: dict)
     from core.engine.state import snapshot
     from sim.faults import parse_faults
     from sim.scenario import build
-    from tests.test_stretch_engine import _untimed
+    from flights import untimed as _untimed
     sc = dataclasses.replace(load_scenario("paper-calm"), faults=parse_faults(faults, seconds))
     _, link, cfg = build(sc, 3, "fix")
     link.stale_s.update(stale_s)
