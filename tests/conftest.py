@@ -31,18 +31,19 @@ def _no_operator_defaults(tmp_path_factory):
         os.environ["SONARSERVO_DEFAULTS"] = old
 
 
-#: the test files that take longest, longest first (per-file sums of `--durations=60` on merged
-#: main, docs/PERFORMANCE.md "The test suite"): run before every other file. With `-n 2 --dist
-#: loadfile` a file goes whole to one worker, and xdist's own order (files with the most tests
-#: first) handed these few-test long files out last: the other worker idled to the end (the
-#: tank runs alone, 2-3 minutes). Other files follow in name order.
+#: the test files that take longest, longest first (per-file sums of `--durations=80` on main
+#: of session 14, with the slow tests left out, docs/PERFORMANCE.md "The test suite"): run
+#: before every other file. With `-n 2 --dist loadfile` a file goes whole to one worker, and
+#: xdist's own order (files with the most tests first) handed these few-test long files out
+#: last: the other worker idled to the end (the tank run alone, its one 830 s circuit). Other
+#: files follow in name order.
 LONG_FILES = (
-    "test_tank_runs.py", "test_identify.py", "test_console.py", "test_actuator_fault.py",
-    "test_console_screen.py", "test_replay.py", "test_collision.py", "test_mount.py",
-    "test_hostile_inputs.py", "test_tuning.py", "test_campaign.py", "test_sweep.py",
-    "test_paper_runs.py", "test_lost_wall.py", "test_scan_recording.py", "test_e2e_link.py",
-    "test_e2e_bluerov2.py", "test_identify_bluerov2.py", "test_recording_process.py",
-    "test_foxglove_live.py", "test_tune.py", "test_console_replay.py",
+    "test_tank_runs.py", "test_identify.py", "test_console.py", "test_replay.py",
+    "test_console_screen.py", "test_sweep.py", "test_paper_runs.py", "test_collision.py",
+    "test_actuator_fault.py", "test_campaign.py", "test_lost_wall.py", "test_tuning.py",
+    "test_hostile_inputs.py", "test_e2e_link.py", "test_e2e_bluerov2.py", "test_scan_recording.py",
+    "test_tune.py", "test_recording_process.py", "test_identify_bluerov2.py",
+    "test_foxglove_live.py", "test_console_replay.py", "test_mount.py",
 )
 
 

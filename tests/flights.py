@@ -5,7 +5,9 @@ import ...``: pytest puts ``tests/`` on ``sys.path``, a bench script puts it the
   that polls the link itself, then lets a Python tick take the same samples);
 - :func:`untimed`: an engine state's parts without their timing figures (to compare two flights);
 - :func:`session_recording_begun_mid_step`: the core's session (test_engine_state's ``Session``)
-  recording from the middle of a step test, after setpoints and a gain were set.
+  recording from the middle of a step test, after setpoints and a gain were set;
+- :func:`selected_values`: the values of a parameter among the tests pytest is to run (a module
+  fixture flies only the seeds of the tests selected: those marked slow left out).
 """
 from __future__ import annotations
 
@@ -56,3 +58,17 @@ def session_recording_begun_mid_step(tmp_dir):
     s.run_to(5.5)
     assert s.svc.handle({"op": "record", "path": s.path.name})["ok"]
     return s
+
+
+def selected_values(request, test: str, param: str) -> tuple:
+    """The values of the parameter ``param`` of the test function ``test`` (of the requesting
+    module) among the tests this session is to run, in their order: what a module fixture that
+    flies one run per value must fly (``-m "not slow"`` deselects the others before fixtures
+    run)."""
+    seen: list = []
+    for item in request.session.items:
+        if item.module is request.module and item.originalname == test:
+            v = item.callspec.params[param]
+            if v not in seen:
+                seen.append(v)
+    return tuple(seen)

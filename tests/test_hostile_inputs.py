@@ -29,6 +29,23 @@ def cli(*args: str, cwd: Path) -> subprocess.CompletedProcess:
                           text=True, timeout=120, env=env)
 
 
+def command(via_process: bool, *args: str, cwd: Path, capsys) -> subprocess.CompletedProcess:
+    """The ``sonarservo`` command run with ARGS: as :func:`cli` (a process of its own, the
+    installed command: exit status, no traceback), or (``via_process`` False) its ``main`` in
+    this process, stderr captured: the same code from the argument list on, without the
+    process's start-up (one case of each command goes through a process)."""
+    if via_process:
+        return cli(*args, cwd=cwd)
+    from sonarservo.cli import main
+    capsys.readouterr()
+    try:
+        rc = main(list(args))
+    except SystemExit as exc:     # (an option parser's exit)
+        rc = exc.code if isinstance(exc.code, int) else 1
+    out, err = capsys.readouterr()
+    return subprocess.CompletedProcess(["sonarservo", *args], rc, out, err)
+
+
 def assert_one_line_error(r: subprocess.CompletedProcess, command: str, *needles: str) -> None:
     assert r.returncode == 2, r.stderr
     assert "Traceback" not in r.stderr
@@ -80,13 +97,13 @@ def test_binary_link_file_is_refused_naming_the_file(tmp_path):
     ('[autopilot]\nurl = "udpin:0.0.0.0:99999"\n', "[autopilot] url: port: 99999"),
     (None, "not a text (UTF-8) file"),
 ], ids=["p_atm_bar", "url_port", "binary"])
-def test_hardware_core_with_a_bad_link_file_exits_2_with_one_line(tmp_path, text, needle):
+def test_hardware_core_with_a_bad_link_file_exits_2_with_one_line(tmp_path, capsys, text, needle):
     p = tmp_path / "link.toml"
     if text is None:
         p.write_bytes(b"\xff\xfe[autopilot]\x00")
     else:
         p.write_text(text)
-    r = cli("core", "--link", str(p), cwd=tmp_path)
+    r = command(text is None, "core", "--link", str(p), cwd=tmp_path, capsys=capsys)
     assert_one_line_error(r, "core", str(p), needle)
 
 
@@ -122,10 +139,11 @@ def test_scenario_values_that_broke_the_run_are_refused_naming_file_table_and_ke
 @pytest.mark.parametrize("text, message", SCENARIO_CASES[:3] + SCENARIO_CASES[5:] + [
     ('[setpoint]\nx_d = "3.1"\n', "[setpoint] x_d: '3.1' is not a number"),
 ], ids=["thrust_gain", "m", "r_bg", "x_d_huge", "x_d_text"])
-def test_run_with_a_bad_scenario_exits_2_with_one_line(tmp_path, text, message):
+def test_run_with_a_bad_scenario_exits_2_with_one_line(tmp_path, capsys, text, message):
     p = tmp_path / "hostile.toml"
     p.write_text(text)
-    r = cli("run", str(p), "--duration", "5", cwd=tmp_path)
+    r = command(message.startswith("[setpoint] x_d: '3.1'"), "run", str(p), "--duration", "5",
+                cwd=tmp_path, capsys=capsys)
     assert_one_line_error(r, "run", f"{p}: {message}")
 
 

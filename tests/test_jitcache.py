@@ -59,12 +59,12 @@ def _change_h(tree: Path) -> None:
 
 def test_a_callee_changed_in_its_own_file_reaches_the_cached_caller(tmp_path):
     """f -> inner (a.py) -> h (c.py), all cached: h changed from x+1 to x+10 between two
-    processes, the second gives (1+10+1)*2 = 24, not the old (1+1+1)*2 = 6."""
+    processes, the second gives (1+10+1)*2 = 24, not the old (1+1+1)*2 = 6. (That the fresh
+    caches are kept and used by the next process: the stamp's test below, without a process.)"""
     tree = _tree(tmp_path)
     assert _run(tree, guard=True) == 6.0
     _change_h(tree)
     assert _run(tree, guard=True) == 24.0
-    assert _run(tree, guard=True) == 24.0          # (and the fresh caches are used again)
 
 
 def test_without_the_guard_numba_runs_the_stale_callee(tmp_path):

@@ -8,6 +8,7 @@ import json
 import pytest
 
 from core.recording.reader import read_recording
+from flights import selected_values
 from sim.experiments.executor import run_tasks
 from sim.experiments.run import main, run_scenario
 from sim.scenario import load_scenario
@@ -15,9 +16,14 @@ from sim.scenario import load_scenario
 # paper §III steady-state bounds: x (m), psi (deg), z (m), along-wall speed (m/s, 1 s averages)
 CALM = {"ex_max_m": 0.05, "epsi_max_deg": 5.0, "ez_max_m": 0.03, "eydot_max_mps": 0.005}
 WAVES = {"ex_max_m": 0.08, "epsi_max_deg": 10.0, "ez_max_m": 0.05, "eydot_max_mps": 0.02}
-# the issue's acceptance: seeds 1 to 10 of each scenario (a 120 s run costs about 2 s of CPU)
+# the issue's acceptance: seeds 1 to 10 of each scenario (a 120 s run costs about 2 s of CPU);
+# seeds 1-3 in every suite run, 4-10 marked slow (the same bounds on seven more seeds)
 CALM_SEEDS = tuple(range(1, 11))
 WAVES_SEEDS = tuple(range(1, 11))
+
+
+def _params(seeds: tuple) -> list:
+    return [s if s <= 3 else pytest.param(s, marks=pytest.mark.slow) for s in seeds]
 
 
 def _check(summary: dict, bounds: dict) -> None:
@@ -40,28 +46,34 @@ def _runs(name: str, seeds: tuple[int, ...]) -> dict[int, dict]:
 
 
 @pytest.fixture(scope="module")
-def calm_runs() -> dict[int, dict]:
-    return _runs("paper-calm", CALM_SEEDS)
+def calm_runs(request) -> dict[int, dict]:
+    """The selected seeds' runs of paper-calm."""
+    return _runs("paper-calm", selected_values(
+        request, "test_paper_calm_meets_the_papers_steady_state_bounds", "seed"))
 
 
 @pytest.fixture(scope="module")
-def waves_runs() -> dict[int, dict]:
-    return _runs("paper-waves", WAVES_SEEDS)
+def waves_runs(request) -> dict[int, dict]:
+    """The selected seeds' runs of paper-waves (at least seeds 1-3: the turn's test's)."""
+    seeds = selected_values(request, "test_paper_waves_meets_the_papers_bounds_under_medium_waves",
+                            "seed")
+    return _runs("paper-waves", tuple(sorted(set(seeds) | {1, 2, 3})))
 
 
-@pytest.mark.parametrize("seed", CALM_SEEDS)
+@pytest.mark.parametrize("seed", _params(CALM_SEEDS))
 def test_paper_calm_meets_the_papers_steady_state_bounds(calm_runs, seed):
     _check(calm_runs[seed], CALM)
 
 
-@pytest.mark.parametrize("seed", WAVES_SEEDS)
+@pytest.mark.parametrize("seed", _params(WAVES_SEEDS))
 def test_paper_waves_meets_the_papers_bounds_under_medium_waves(waves_runs, seed):
     _check(waves_runs[seed], WAVES)
 
 
 def test_paper_waves_turn_the_vehicle_by_2_to_10_deg_as_the_papers_waves_did(waves_runs):
     """The paper's medium waves kept the yaw within +-10 deg; waves that hardly turn the
-    vehicle would leave the yaw loop untested (issue: worst over seeds 1-10 in 2-10 deg)."""
+    vehicle would leave the yaw loop untested (issue: worst over seeds 1-10 in 2-10 deg; over the
+    seeds flown: 1-3 in the suite's run, 2.24 deg, every seed with the slow ones)."""
     worst = max(s["epsi_max_deg"] for s in waves_runs.values())
     assert 2.0 <= worst <= 10.0, worst
 
