@@ -183,7 +183,9 @@ def test_stuck_surge_running_away_from_the_wall_is_cut_at_once_and_taken_up_afte
     assert eng.mode == "SERVOING" and r["contacts"] == []
 
 
-@pytest.mark.parametrize("name,seed", [(n, s) for n in ("paper-calm", "paper-waves") for s in (1, 2, 3)])
+@pytest.mark.parametrize("name,seed", [
+    (n, s) if s == 1 else pytest.param(n, s, marks=pytest.mark.slow)   # (seeds 2, 3: the same
+    for n in ("paper-calm", "paper-waves") for s in (1, 2, 3)])         # 120 s watch again)
 def test_healthy_paper_runs_never_raise_the_surge_alert(name, seed):
     r = _fly(replace(load_scenario(name), seed=seed), 120.0)
     mon = r["engine"].surge_monitor
