@@ -25,8 +25,8 @@ import numpy as np
 
 from core.engine import Engine
 from core.engine.state import snapshot
-from core.engine.stretch import (BREAK_FIX, BREAK_HEALTH, KIND_SONAR, QUIET, fix_due_nb,
-                                 quiet_tick_nb, rows_of_samples)
+from core.engine.stretch import BREAK_FIX, BREAK_HEALTH, QUIET, fix_due_nb, quiet_tick_nb
+from core.sample_rows import KIND_SONAR, rows_of_samples
 from core.fusion import _HEAD, _N
 from core.messages import SonarDetection
 from sim.faults import parse_faults

@@ -10,7 +10,7 @@ same, exactly, from those arrays:
 - per tick, in the driver's compiled loop, after the engine's quiet tick:
   :func:`tap_tick_nb` keeps the tick's numbers in the tap's block (``TapArrays``): its time,
   its sample rows (the simulator's kit's rows of that tick, which ARE the poll's samples:
-  ``core.engine.stretch.sample_of_row`` makes the same objects of them), the kinds' key (which
+  ``core.sample_rows.sample_of_row`` makes the same objects of them), the kinds' key (which
   classes the poll has, in order), and the tick record's numbers from the engine kit's arrays
   as the quiet tick leaves them: the samples' counts (``K_N_*``), the estimate (the
   estimator's state ``st[_X:_VAR_PSI + 1]`` and its code: ``WallEstimator._estimate``'s
@@ -44,8 +44,8 @@ import numpy as np
 from numba import njit
 
 from core.engine.stretch import (K_E_PSI, K_E_X, K_E_YDOT, K_E_Z, K_N_ATT, K_N_DEPTH, K_N_DVL,
-                                 K_N_GYRO, K_T, KIND_ATT, KIND_DEPTH, KIND_DVL, KIND_GYRO,
-                                 samples_of_rows)
+                                 K_N_GYRO, K_T)
+from core.sample_rows import KIND_ATT, KIND_DEPTH, KIND_DVL, KIND_GYRO, samples_of_rows
 from core.fusion import _CODE, _X
 from core.messages import AttitudeSample, DepthSample, DvlSample, GyroSample
 
@@ -69,7 +69,7 @@ KEY_ROWS = 22
 #: (core.recording.process._LAYOUTS: DVL t u v w valid altitude; gyro t r valid; attitude
 #: t phi theta psi; depth t z)
 KIND_FIELDS = {KIND_DVL: 6, KIND_GYRO: 3, KIND_ATT: 4, KIND_DEPTH: 2}
-#: a row kind's sample class (core.engine.stretch.sample_of_row's)
+#: a row kind's sample class (core.sample_rows.sample_of_row's)
 KIND_CLASSES = {KIND_DVL: DvlSample, KIND_GYRO: GyroSample, KIND_ATT: AttitudeSample,
                 KIND_DEPTH: DepthSample}
 
