@@ -168,23 +168,8 @@ def _check_header(data: bytes, need: int) -> None:
         raise CdrError(f"its encapsulation header is {bytes(data[:4]).hex()}, not CDR little endian (00010000)")
 
 
-def tick_from_cdr(data: bytes) -> dict:
-    """The tick's JSON message (``{"t", "mode", "samples", "estimate", "tau", "errors"}``, a
-    non-finite number None) of a ``sonarservo_msgs/msg/Tick`` message.
-
-    Raises
-    ------
-    CdrError
-        Cut short, another encapsulation, an errors' count past its end or not its names'
-        count, a string not terminated or not UTF-8.
-    """
-    _check_header(data, _TICK_HEAD.size)
-    v = _TICK_HEAD.unpack_from(data, 0)
-    n = v[-1]
-    end = _TICK_HEAD.size + 8 * n
-    if end > len(data):
-        raise CdrError(f"error_values: {n} of them run past the message's {len(data)} bytes")
-    errs = struct.unpack_from(f"<{n}d", data, _TICK_HEAD.size)
+def _tick_texts(data: bytes, end: int, n: int) -> tuple[str, tuple]:
+    """A tick's mode and errors' names, read from its texts after byte ``end`` (``n`` errors)."""
     mode, at = _read_string(data, end, "mode")
     at += -(at - 4) % 4
     if at + 4 > len(data):
@@ -197,16 +182,59 @@ def tick_from_cdr(data: bytes) -> dict:
     for i in range(k):
         name, at = _read_string(data, at, f"error_names[{i}]")
         names.append(name)
-    ne = len(EST_FLOATS)
-    est = None
-    if v[2 + ne + 1]:
-        est = dict(zip(EST_FLOATS, map(_n, v[2:2 + ne])))
-        est["valid"] = v[2 + ne]
-    at = 2 + ne + 2
-    return {"t": _n(v[1]), "mode": mode,
-            "samples": dict(zip(SAMPLE_DEVICES, v[at + 4:at + 9])), "estimate": est,
-            "tau": list(map(_n, v[at:at + 4])),
-            "errors": dict(zip(names, map(_n, errs)))}
+    if at != len(data):
+        raise CdrError(f"{len(data) - at} bytes after its last field")
+    return mode, tuple(names)
+
+
+#: a tick's texts (its mode and errors' names) read, by their bytes (the same tick after tick)
+_TEXTS: dict[bytes, tuple[str, tuple]] = {}
+_NE = len(EST_FLOATS)
+_EST = slice(2, 2 + _NE)             # (in the head's values: the header, t, the estimate, ...)
+_VALID, _HAS = 2 + _NE, 3 + _NE
+_TAU = slice(4 + _NE, 8 + _NE)
+_COUNTS = slice(8 + _NE, 13 + _NE)
+
+
+def tick_from_cdr(data: bytes) -> dict:
+    """The tick's JSON message (``{"t", "mode", "samples", "estimate", "tau", "errors"}``, a
+    non-finite number None) of a ``sonarservo_msgs/msg/Tick`` message.
+
+    Raises
+    ------
+    CdrError
+        Cut short, another encapsulation, an errors' count past its end or not its names'
+        count, a string not terminated or not UTF-8, bytes after its last field.
+    """
+    if len(data) < _TICK_HEAD.size or data[:4] != HEADER:
+        _check_header(data, _TICK_HEAD.size)
+    v = _TICK_HEAD.unpack_from(data, 0)
+    n = v[-1]
+    end = _TICK_HEAD.size + 8 * n
+    if end > len(data):
+        raise CdrError(f"error_values: {n} of them run past the message's {len(data)} bytes")
+    errs = struct.unpack_from(f"<{n}d", data, _TICK_HEAD.size) if n else ()
+    tail = data[end:]
+    texts = _TEXTS.get(tail)
+    if texts is None:
+        texts = _tick_texts(data, end, n)
+        if len(_TEXTS) < 256:
+            _TEXTS[bytes(tail)] = texts
+    mode, names = texts
+    if len(names) != n:   # (the texts of another count's tick, the same bytes)
+        raise CdrError(f"error_names: {len(names)} names for {n} error_values")
+    if v[_HAS]:
+        ev = v[_EST]
+        est = dict(zip(EST_FLOATS, ev if _isfinite(sum(ev)) else map(_n, ev)))
+        est["valid"] = v[_VALID]
+    else:
+        est = None
+    tau = v[_TAU]
+    t = v[1]
+    return {"t": t if _isfinite(t) else None, "mode": mode,
+            "samples": dict(zip(SAMPLE_DEVICES, v[_COUNTS])), "estimate": est,
+            "tau": list(tau) if _isfinite(sum(tau)) else list(map(_n, tau)),
+            "errors": dict(zip(names, errs if _isfinite(sum(errs)) else map(_n, errs)))}
 
 
 # -------------------------------------------------------------- the poll and the samples
@@ -255,21 +283,26 @@ def sample_cdr(s: Any) -> bytes:
 
 
 def _fixed_decoder(spec: tuple) -> Callable[[bytes], dict]:
+    import operator
     st, names, floats = spec
-    size, any_bool = st.size, not all(floats)
+    size, unpack = st.size, st.unpack
+    keys = ("", *names)   # (the header's value first)
+    at = [i + 1 for i, f in enumerate(floats) if f]
+    of_floats = operator.itemgetter(*at, 0)   # (the header's value: finite, and at least two)
+    # the dict of the values, keys in the schema's (and the JSON's) order, in one display
+    as_dict = eval("lambda v: {" + ", ".join(f"{k!r}: v[{i}]" for i, k in enumerate(keys) if i) + "}")
 
     def decode(data: bytes) -> dict:
         if len(data) != size or data[:4] != HEADER:
             _check_header(data, size)
             raise CdrError(f"{len(data)} bytes, not its {size}")
-        v = st.unpack_from(data, 0)[1:]
-        if any_bool:
-            vf = [x for x, f in zip(v, floats) if f]
-        else:
-            vf = v
-        if _isfinite(sum(vf)):   # (a NaN or an infinity makes the sum one)
-            return dict(zip(names, v))
-        return dict(zip(names, [_n(x) if f else x for x, f in zip(v, floats)]))
+        v = unpack(data)
+        d = as_dict(v)
+        if not _isfinite(sum(of_floats(v))):   # (a NaN or an infinity makes the sum one)
+            for i in at:
+                if not _isfinite(v[i]):
+                    d[keys[i]] = None
+        return d
     return decode
 
 
