@@ -510,8 +510,8 @@ def _closed_recording(path):
 
 @run_async
 async def test_record_key_starts_a_recording_the_mcap_reader_opens_and_stops_it(core):
-    import json
     from mcap.reader import make_reader
+    from core.recording.reader import message_value
     from console.widgets.panels import LinksPanel
     app = _app(core.address)
     main = app.main_screen.view
@@ -546,7 +546,8 @@ async def test_record_key_starts_a_recording_the_mcap_reader_opens_and_stops_it(
         assert await until(pilot, closed, 30), "the core did not finish the file"
         await app.action_quit()
     with open(path, "rb") as fh:
-        msgs = [(ch.topic, json.loads(m.data)) for _, ch, m in make_reader(fh).iter_messages()]
+        msgs = [(ch.topic, message_value(sch.name, ch.message_encoding, m.data))   # (JSON, or CDR: the tick...)
+                for sch, ch, m in make_reader(fh).iter_messages()]
     topics = {t for t, _ in msgs}
     assert {"/sonarservo/config", "/sonarservo/tick", "/sonarservo/in/sonar", "/sonarservo/fix"} <= topics
     assert summary.statistics.message_count == len(msgs)

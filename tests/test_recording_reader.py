@@ -3,14 +3,13 @@ what the ``mcap`` package's reader gives, and leaves anything malformed to the p
 from __future__ import annotations
 
 import io
-import json
 import struct
 from pathlib import Path
 
 from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 
-from core.recording.reader import read_recording
+from core.recording.reader import message_value, read_recording
 
 DATA = Path(__file__).parent / "data"
 BASE = DATA / "recording_flip_base.mcap"
@@ -36,8 +35,8 @@ def _rewritten(src: Path, compression: CompressionType, crcs: bool) -> bytes:
 
 def _mcaps_messages(path: Path, topics=None) -> list:
     with open(path, "rb") as fh:
-        return [(c.topic, m.log_time, m.sequence, json.loads(m.data))
-                for _, c, m in make_reader(fh).iter_messages(log_time_order=False)
+        return [(c.topic, m.log_time, m.sequence, message_value(sch.name, c.message_encoding, m.data))
+                for sch, c, m in make_reader(fh).iter_messages(log_time_order=False)
                 if topics is None or c.topic in topics]
 
 

@@ -20,6 +20,7 @@ from mcap.exceptions import EndOfFile
 from mcap.reader import NonSeekingReader, make_reader
 
 from core.channel import CoreClient
+from core.recording.cdr import tick_from_cdr
 from core.recording.reader import read_recording
 from core.recording.recover import (RecoveryError, is_finished, marker_path, read_marker, recover)
 from core.recording.writer import McapRecorder
@@ -107,7 +108,7 @@ def test_a_killed_core_leaves_a_file_only_a_stream_reader_reads_with_at_most_one
     with pytest.raises(Exception):               # no footer: the seeking reader refuses it
         _seeking(path)
     msgs = _stream(path)
-    ticks = [json.loads(d)["t"] for topic, _, d in msgs if topic == "/sonarservo/tick"]
+    ticks = [tick_from_cdr(d)["t"] for topic, _, d in msgs if topic == "/sonarservo/tick"]
     assert ticks and ticks == sorted(ticks)
     assert killed["t_seen"] - ticks[-1] <= 1.0, (killed["t_seen"], ticks[-1])
     rec = read_recording(path)
@@ -121,7 +122,7 @@ def _check_finished(path: Path, original: list, killed: dict) -> None:
     summary, msgs = _seeking(path)
     assert summary is not None and summary.statistics.message_count == len(original)
     assert msgs == original                      # every message, its log time and its bytes
-    ticks = [(ns, json.loads(d)["t"]) for topic, ns, d in msgs if topic == "/sonarservo/tick"]
+    ticks = [(ns, tick_from_cdr(d)["t"]) for topic, ns, d in msgs if topic == "/sonarservo/tick"]
     assert killed["t_seen"] - ticks[-1][1] <= 1.0
     # log times are the wall clock (when the loop handed each over): within the core's life,
     # in order, and the last tick's within 1 s of the kill: everything up to the last second

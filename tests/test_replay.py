@@ -2,12 +2,14 @@
 from __future__ import annotations
 
 import json
+import struct
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
 
+from core.recording import cdr
 from tools.replay import format_report, load_inputs, replay
 from sim.experiments.run import run_scenario
 from sim.scenario import load_scenario
@@ -202,8 +204,11 @@ def test_a_chunk_that_does_not_decompress_costs_its_ticks_and_the_rest_is_compar
     top = _channels(path)
     with_ticks = [c for c in chunks(path) if any(top.get(m.channel_id) == "/sonarservo/tick" for m in _messages(c.chunk))]
     assert len(with_ticks) >= 2    # at least two in 12 s
-    def core_ns(m):  # core time, ns (log times are on the wall clock; each message carries t)
-        return round(json.loads(m.data)["t"] * 1e9)
+    def core_ns(m):  # core time, ns (log times are on the wall clock; each message carries t:
+        # a CDR message's first field, the tick's, the poll's and the samples', a JSON one's "t")
+        data = bytes(m.data)
+        return round((struct.unpack_from("<d", data, 4)[0] if data[:4] == cdr.HEADER
+                      else json.loads(data)["t"]) * 1e9)
 
     polls = [{core_ns(m) for m in _messages(c.chunk) if top.get(m.channel_id) == "/sonarservo/in/poll"}
              for c in with_ticks]
