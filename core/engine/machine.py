@@ -220,11 +220,13 @@ class Situation:
         return self._nav[0] or self.link_problem
 
 
-@njit(cache=True)
+@njit("boolean(boolean, float64, float64)", cache=True)
 def credible_of(valid: bool, fix_age_s: float, lost_wall_timeout_s: float) -> bool:
     """A credible wall: an estimate ``valid`` whose fix is no older than
     ``lost_wall_timeout_s`` (``fix_age_s``, s). Compiled for the engine's quiet tick
-    (core.engine.stretch); :func:`credible` calls its Python."""
+    (core.engine.stretch); :func:`credible` calls its Python. Its signature given, so that it
+    is loaded when this module is (the ladder's Python calm, ``calm_watches_hold.py_func``,
+    calls it compiled: a real-time loop must not load it mid-trial, tests/test_realtime_warm)."""
     return valid and fix_age_s <= lost_wall_timeout_s
 
 

@@ -758,13 +758,21 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
     #: kits with the recorder on (``Engine._kit_inputs_hold``)
     stretch_tap_open = False
 
+    def hand_over_due(self, ticks: int) -> bool:
+        """Whether what is kept goes to the child now: ``ticks`` (a stretch's, kept in the
+        ring) at least ``HAND_OVER_TICKS``, or ``HAND_OVER_S`` of wall time since the last."""
+        return ticks >= HAND_OVER_TICKS or _perf_counter() - self._handed >= HAND_OVER_S
+
     def stretch_tap(self, ticks: int, rows_per_tick: int) -> Any:
         """The tap of a recorded run's stretches (:class:`core.recording.stretch_tap.StretchTap`:
         their ticks recorded from the kits' arrays, exactly as the per-tick path records them),
         for a stretch of at most ``ticks`` ticks of at most ``rows_per_tick`` sample rows each;
         :attr:`stretch_tap_open` set until :meth:`stretch_tap_done`."""
-        from core.recording.stretch_tap import StretchTap
-        tap = StretchTap(self, ticks, rows_per_tick)
+        from core.recording import stretch_tap as ST
+        # (the ring's layout as the tap writes it is this module's: checked where both are seen)
+        assert (_TICK, _WRAP, _RING_AT, _TICK_HEAD.size) == (ST._TICK, ST._WRAP, 8 * ST._RING_AT8,
+                                                            8 * ST._HEAD_N)
+        tap = ST.StretchTap(self, ticks, rows_per_tick, RING_BYTES)
         self.stretch_tap_open = True
         return tap
 

@@ -255,18 +255,14 @@ class StretchTap:
     :attr:`open` the engine hands out kits with the recorder on (``Engine._kit_inputs_hold``:
     the recorder's ``stretch_tap_open``)."""
 
-    def __init__(self, recorder, ticks: int, rows_per_tick: int) -> None:
-        from core.recording import process as P
-        # (the ring's layout, as core.recording.process writes and reads it)
-        assert (P._TICK, P._WRAP, P._RING_AT, P._TICK_HEAD.size) == (_TICK, _WRAP, 8 * _RING_AT8,
-                                                                    8 * _HEAD_N)
+    def __init__(self, recorder, ticks: int, rows_per_tick: int, ring_bytes: int) -> None:
         self.rec = recorder
         self.arrays = new_tap(ticks, rows_per_tick)
         self._mem = np.frombuffer(recorder._ring, dtype=np.float64)
         self._keys: dict = {}      # a kinds' key -> (its classes' name, the fields' count)
         self._out = np.zeros(4, dtype=np.int64)
         self._tab = (np.zeros(0), np.zeros(0), np.zeros(0, dtype=np.int64))
-        self._P = P
+        self._ring_bytes = ring_bytes   # (the ring's size, core.recording.process.RING_BYTES)
 
     def close(self) -> None:
         """The tap done (the run's end): the ring's view let go (the recorder closes it)."""
@@ -298,7 +294,7 @@ class StretchTap:
         recorder holds (its list written first), as the per-tick path's polls and ticks; the
         child told when the recorder's hand-over is due (``HAND_OVER_TICKS``, ``HAND_OVER_S``).
         ``mode``: the engine's (a stretch changes none); ``armed``: the link's."""
-        rec, P = self.rec, self._P
+        rec = self.rec
         if rec._stopped:   # (as _write_ring counts them: a poll and a tick each)
             rec._dropped_loop += 2 * j
             return
@@ -320,7 +316,7 @@ class StretchTap:
         a = 1.0 if armed else 0.0
         i, bare = 0, False
         while i < j:
-            ring_rows_nb(mem, rec._head, rec._limit, P.RING_BYTES, block, trows, i, j, keys,
+            ring_rows_nb(mem, rec._head, rec._limit, self._ring_bytes, block, trows, i, j, keys,
                          nums, nf, m, ek, a, bare, out)
             i, rec._head, why, need = out.tolist()
             bare = False
@@ -334,7 +330,7 @@ class StretchTap:
                 rec._pend.append((samples_of_rows(trows[at:at + n], n), armed, float(r[T_T])))
                 rec._write_ring()
                 bare = True
-        if j >= P.HAND_OVER_TICKS or P._perf_counter() - rec._handed >= P.HAND_OVER_S:
+        if rec.hand_over_due(j):
             rec._hand_over()
 
     def poll(self, rows: np.ndarray, m: int, ek: tuple, armed: bool) -> None:
