@@ -31,14 +31,7 @@ from core.fusion import _HEAD, _N
 from core.messages import SonarDetection
 from sim.faults import parse_faults
 from sim.scenario import build, load_scenario
-
-
-def _untimed(v):
-    if isinstance(v, dict):
-        return {k: _untimed(x) for k, x in v.items() if k != "compute_ms"}
-    if isinstance(v, list):
-        return [_untimed(x) for x in v]
-    return v
+from flights import untimed as _untimed
 
 
 def _python_tick(eng: Engine, t: float, samples, c0: float) -> None:

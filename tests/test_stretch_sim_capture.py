@@ -25,6 +25,7 @@ from sim.simulator import (_K_DET_I, SIM_SONAR, SK_CTL, kit_time_nb, send_tau_nb
                            sim_tick_nb, sonar_pose_nb)
 from sim.sonar.fixlevel import DET_SIZE, _beam_products_nb, capture_nb, detection_of
 from sim.world import Wall, World
+from flights import untimed as _untimed
 
 
 def test_the_fans_products_with_the_walls_are_numpys_matmul_to_the_bit():
@@ -191,15 +192,6 @@ def _fly(how: str, scenario: str, faults: list, seconds: float) -> dict:
     return {"taus": taus, "detections": via.detections, "alerts": list(eng.alerts),
             "mode": (eng.mode, eng.mode_reason), "health": link.health(),
             "state": {p: _untimed(v) for p, v in snapshot(eng).parts.items()}, "counts": counts}
-
-
-def _untimed(v):
-    """A state part without its timings (``compute_ms``: the wall clock's)."""
-    if isinstance(v, dict):
-        return {k: _untimed(x) for k, x in v.items() if k != "compute_ms"}
-    if isinstance(v, list):
-        return [_untimed(x) for x in v]
-    return v
 
 
 @pytest.mark.parametrize("scenario, faults", [("paper-calm", []), ("paper-waves", FAULTS)],
