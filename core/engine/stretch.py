@@ -652,9 +652,7 @@ class Stretch:
         a stretch runs only while the faults are quiet (``SimLink.stretch_kit`` gives no kit
         otherwise: ``sim.faults.FaultInjector.quiet_until``), when the filter passes them
         unchanged."""
-        kit = self._kit
-        if kit is None:
-            raise RuntimeError("finish_tick: no stretch under way (stretch_kit made none)")
+        kit = self._live_kit("finish_tick")
         ke = kit[8]
         frames = _frames_of(det) if code == BREAK_INTAKE else _delivered(ke, det)
         t = float(ke[K_T])
@@ -690,6 +688,14 @@ class Stretch:
             ke[K_RESUME] = _RESUME_HEALTH
         return link_problem
 
+    def _live_kit(self, who: str) -> tuple:
+        """The kit under way, for the driver's call ``who``; a RuntimeError naming it when no
+        stretch is under way."""
+        kit = self._kit
+        if kit is None:
+            raise RuntimeError(f"{who}: no stretch under way (stretch_kit made none)")
+        return kit
+
     def stretch_health(self, rows: np.ndarray, m: int, det=None) -> bool:
         """A driver's cheaper :meth:`finish_tick` of a tick :func:`quiet_tick_nb` broke with
         :data:`BREAK_HEALTH` (the link's health up to date with the stretch's rows, as for
@@ -703,9 +709,7 @@ class Stretch:
         link, its detection ``det`` processed as finish_tick's, the kit dropped, as
         :meth:`finish_tick` does it) and False. A stale device's alert is raised either way
         (once)."""
-        kit = self._kit
-        if kit is None:
-            raise RuntimeError("stretch_health: no stretch under way (stretch_kit made none)")
+        kit = self._live_kit("stretch_health")
         ke = kit[8]
         t = float(ke[K_T])
         c0 = _perf_counter()
@@ -749,9 +753,7 @@ class Stretch:
         -------
         bool
         """
-        kit = self._kit
-        if kit is None:
-            raise RuntimeError("stretch_fix: no stretch under way (stretch_kit made none)")
+        kit = self._live_kit("stretch_fix")
         ke = kit[8]
         t = float(ke[K_T])
         c0 = _perf_counter()
