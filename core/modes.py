@@ -35,7 +35,8 @@ WALL END   the visible wall ends within ``wall_end_lookahead_m`` (1.5 m) in the 
            see neither the end within the look-ahead + 0.5 m nor a wall across the way
            within ``max(x_d, look-ahead)`` + 0.5 m, or at once when no along-wall motion is
            wanted (``ydot_d`` 0).
-CORNER     an inner corner ahead (a second line at 60-120 deg on the side of travel) whose
+CORNER     an inner corner ahead (a second line at 60-120 deg on the side of travel),
+           confirmed over fixes (``corner_seen_s``, ``corner_min_inliers``), whose
            wall is within ``max(x_d, wall_end_lookahead_m)``: the estimate is re-referenced
            to the new wall and eqs. 7-8 turn the vehicle onto it (``corner_action`` "turn";
            "hold" holds as WALL END instead). Back to SERVOING when |psi - psi_d| < 5 deg.
@@ -517,9 +518,9 @@ TRANSITIONS: tuple[Transition, ...] = (
                sketch='0.9 s of fixes with no end within 2.0 m nor a wall across within max(x_d, 1.5 m) + 0.5 m, or at once for ydot_d 0',
                guard='wall_end_clear'),
     Transition((M.SERVOING, M.WALL_END), M.CORNER, 'fix',
-               when='an inner corner (a second line at 60-120 deg on the side of travel, at the wall\'s visible extent, its returns starting at the corner) whose wall is within max(x_d, look-ahead) and no nearer than the standoff; `corner_action` "turn"',
-               does='the estimate is re-referenced to the new wall, the integrators start over, eqs. 7-8 yaw and translate onto it ("hold": WALL END instead)',
-               sketch='inner corner (60-120 deg) ahead, its wall <= max(x_d, 1.5 m)', guard='_turn_onto'),
+               when='an inner corner (a second line at 60-120 deg on the side of travel, at the wall\'s visible extent, its returns starting at the corner, with `corner_min_inliers` (25) inliers; a Ping360 sweep\'s: any) confirmed: sighted in fixes each within 0.3 m and 10 deg of the one before and at most 1.5 s after it for `corner_seen_s` (0.9 s: 3 fixes at 2 Hz; one frame\'s false line never turns, unconfirmed it is a wall across the way), whose wall is within max(x_d, look-ahead) and no nearer than the standoff; `corner_action` "turn"',
+               does='the estimate is re-referenced to the new wall, the integrators start over, the corner\'s findings are spent, eqs. 7-8 yaw and translate onto it ("hold": WALL END instead)',
+               sketch='inner corner (60-120 deg) ahead for 0.9 s of fixes, its wall <= max(x_d, 1.5 m)', guard='_turn_onto'),
 )
 
 

@@ -410,7 +410,8 @@ MODE_KEYS = {"wall_end": "wall_end_action", "corner": "corner_action", "failsafe
              "wall_end_lookahead_m": "wall_end_lookahead_m", "min_standoff_m": "min_standoff_m",
              "lost_hold_s": "lost_hold_s", "lost_failsafe_s": "lost_failsafe_s",
              "approach_speed_mps": "approach_speed_mps", "wall_end_seen_s": "wall_end_seen_s",
-             "wall_end_clear_s": "wall_end_clear_s", "current_observer_s": "current_observer_s"}
+             "wall_end_clear_s": "wall_end_clear_s", "current_observer_s": "current_observer_s",
+             "corner_seen_s": "corner_seen_s", "corner_min_inliers": "corner_min_inliers"}
 
 
 @dataclass(frozen=True, slots=True)

@@ -136,6 +136,7 @@ class Engine(ModeLadder, ControlLaws, Perception, LostWall, Evasion, Ident, Watc
         self.t = float(link.now())
         self.estimate: Estimate | None = None
         self.last_fix: WallFix | None = None
+        self.frame_fix: WallFix | None = None   # the last frame's fix as judged (before a turn)
         self._frame: tuple[int, SonarFrame, WallFix] | None = None
         self.frame_id = 0
         self.fixes_accepted = 0
@@ -198,6 +199,8 @@ class Engine(ModeLadder, ControlLaws, Perception, LostWall, Evasion, Ident, Watc
         self._end_near_since: float | None = None    # s, first of the agreeing fixes with the end near
         self._clear_since: float | None = None       # s, first of the fixes since with nothing near
         self._candidate: WallLine | None = None      # a wall across the way ahead (any)
+        #: the run of agreeing corner sightings: (first t, last t, last x, last angle) or None
+        self._corner_run: tuple[float, float, float, float] | None = None
         self.mode_state.lost = LostState()
         self.mode_state.failsafe = FailsafeState()
 
@@ -461,8 +464,9 @@ class Engine(ModeLadder, ControlLaws, Perception, LostWall, Evasion, Ident, Watc
         dcfg = self.detector.config
         fix_var = (dcfg.fix_sigma_x_m ** 2, math.radians(dcfg.fix_sigma_psi_deg) ** 2)
         turned = False
+        self.frame_fix = fix   # as judged: last_fix is it re-referenced after a turn
         if fix.accepted:
-            self._read_situation(fix)
+            self._read_situation(fix, fr is None)
             turn = self._corner_to_turn()
             if turn is not None:
                 fix = self._turn_onto(fix, turn)

@@ -19,6 +19,10 @@ FAILSAFE_ACTIONS = ("zero", "surface", "hold")
 CORNER_ANGLE_DEG = (60.0, 120.0)   # a second wall at this angle to the first is a corner
 CORNER_END_TOL_M = 0.5             # a corner lies within this of the wall's visible end
 CORNER_GAP_M = 0.5                 # and the new wall's returns start within this of it
+CORNER_AGREE_M = 0.3               # a corner is confirmed over sightings each within this (and
+CORNER_AGREE_DEG = 10.0            # this) of the one before: EngineConfig.corner_seen_s
+CORNER_MISS_S = 1.5                # a run of corner sightings survives fixes that miss it this
+                                   # long (one frame or sweep that misses the wall's end)
 WALL_END_HOLD_INSIDE_M = 0.2       # WALL END holds the end this much inside the look-ahead
 END_AGREE_M = 0.3                  # WALL END's end near in fixes each within this of the one
                                    # before (a real end stays put): EngineConfig.wall_end_seen_s
@@ -105,6 +109,22 @@ class EngineConfig:
         What WALL END does (default "hold"; module docstring).
     corner_action : {"turn", "hold"}
         What an inner corner ahead does (default "turn").
+    corner_seen_s : float
+        An inner corner is turned (or held, ``corner_action`` "hold") only once it is
+        confirmed: sighted in accepted fixes that span this long, s, [0, 60] (default 0.9: 3
+        fixes at 2 Hz, as ``wall_end_seen_s``), each sighting within ``CORNER_AGREE_M`` and
+        ``CORNER_AGREE_DEG`` of the one before and no more than ``CORNER_MISS_S`` after it
+        (fixes that miss the corner in between neither count nor break the run). One frame's
+        false second line never turns the vehicle (image campaign run 105: a phantom wall
+        turned onto, then the real one's fixes refused, the current drifting it into the
+        wall). A real corner is sighted from beyond the reach at which it is turned, so the
+        confirmation is done before it is needed. 0: the first sighting.
+    corner_min_inliers : int
+        A second line sights a corner only with at least this many inliers, [0, 100000]
+        (default 25): above the detector's floor ``min_inliers`` (20), which a false line
+        just makes (run 105's had 20; a real corner's at the 2.5 m reach has 26-32 on the
+        image path). A scanning sonar's sweep (its lines have 5-10 returns; its floor is
+        ``scan.min_points``) is confirmed over sweeps by ``corner_seen_s`` alone.
     min_standoff_m : float
         TOO NEAR when the wall may be nearer than this (estimated x - 2 sigma_x), m, in
         [detector.min_range_m, 10] (default 1.0); an x_d below it is refused.
@@ -160,6 +180,14 @@ class EngineConfig:
     wall_end_action: str = setting("hold", choices=WALL_END_ACTIONS, doc="what WALL END does")
     corner_action: str = setting("turn", choices=CORNER_ACTIONS,
                                  doc="what an inner corner ahead does")
+    corner_seen_s: float = setting(
+        0.9, lo=0.0, hi=60.0, unit="s",
+        doc="an inner corner is turned (or held) once agreeing fixes sight it for this long "
+            "(0.9: 3 fixes at 2 Hz); 0 = the first sighting")
+    corner_min_inliers: int = setting(
+        25, lo=0, hi=100000,
+        doc="a second line sights a corner only with this many inliers (the detector's floor "
+            "is min_inliers 20; a scanning sonar's sweep: corner_seen_s alone)")
     min_standoff_m: float = setting(
         DEFAULT_STANDOFF_M, lo=0.0, lo_open=True, hi=10.0, unit="m",
         doc="TOO NEAR when x - 2 sigma_x is below this; an x_d below it is refused")

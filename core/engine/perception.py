@@ -10,8 +10,10 @@ from dataclasses import replace as _replace
 
 from core.detect import WallFix, WallLine
 from core.modes import CORNER, SERVOING, WALL_END
-from core.engine.config import (CORNER_ANGLE_DEG, CORNER_END_TOL_M, CORNER_GAP_M, END_AGREE_M,
+from core.engine.config import (CORNER_AGREE_DEG, CORNER_AGREE_M, CORNER_ANGLE_DEG,
+                                CORNER_END_TOL_M, CORNER_GAP_M, CORNER_MISS_S, END_AGREE_M,
                                 WALL_END_HOLD_INSIDE_M, WALL_END_HYSTERESIS_M)
+from core.fossen import wrap
 from core.engine.telemetry import _f
 
 #: CORNER_ANGLE_DEG in rad: the angles between the walls that make a corner
@@ -26,12 +28,14 @@ class Perception:
         yd = self.follower.setpoint.ydot_d
         return 1 if yd > 0.0 else (-1 if yd < 0.0 else 0)
 
-    def _read_situation(self, fix: WallFix) -> None:
+    def _read_situation(self, fix: WallFix, sweep: bool = False) -> None:
         """From an accepted fix: the distance to the visible end ahead (None if the fan does
         not see past it) and an inner corner ahead: a second line at 60-120 deg closing an
         inner corner on the side of travel, at the wall's visible extent (within
         ``CORNER_END_TOL_M``), its own returns starting at the corner (within
-        ``CORNER_GAP_M``), and no nearer than the standoff. Either one near (the end within
+        ``CORNER_GAP_M``), and no nearer than the standoff, with ``corner_min_inliers``
+        (not on a scanning sonar's ``sweep``), confirmed over fixes for ``corner_seen_s``
+        (:meth:`_corner_confirmed`; unconfirmed it is a wall across the way). Either one near (the end within
         the look-ahead + ``WALL_END_HYSTERESIS_M``, a wall across the way within
         ``max(x_d, look-ahead)`` + that) restarts the run of clear fixes that ends WALL END.
 
@@ -49,6 +53,7 @@ class Perception:
         self._situation_t = t
         if side == 0:
             self._end_near_since = None
+            self._corner_run = None
             self._note_clear(t, True)
             return
         lo, hi = fix.extent
@@ -64,20 +69,44 @@ class Perception:
             self._end_near_since = t if near else None   # a run of agreeing near ends begins
         a0, a1 = _CORNER_ANGLE
         reach = hi if side > 0 else -lo
+        floor = 0 if sweep else cfg.corner_min_inliers
+        sighted = None
         for ln in fix.others:
             if (ln.inner_corner_side == side and a0 <= abs(ln.angle) <= a1
                     and math.isfinite(reach) and abs(side * ln.corner_s - reach) <= CORNER_END_TOL_M
                     and ln.corner_gap_m <= CORNER_GAP_M):
                 if self._candidate is None or ln.x < self._candidate.x:
                     self._candidate = ln        # a wall across the way
-                if self._corner is None and ln.x >= cfg.min_standoff_m:
-                    self._corner = ln           # ... that can be turned
+                if sighted is None and ln.x >= cfg.min_standoff_m and ln.inliers >= floor:
+                    sighted = ln                # ... that can be turned, once confirmed
+        if self._corner_confirmed(t, sighted):
+            self._corner = sighted
         # a wall across the way near its hold point keeps WALL END as a near end does: one
         # frame that misses the second line does not end the hold
         held_at = max(self.follower.setpoint.x_d, look)
         if self._candidate is not None and self._candidate.x <= held_at + WALL_END_HYSTERESIS_M:
             clear = False
         self._note_clear(t, clear)
+
+    def _corner_confirmed(self, t: float, ln: WallLine | None) -> bool:
+        """The corner sighted in the fix at ``t`` s (``ln``; None: none) goes on the run of
+        agreeing sightings (``_corner_run``: the first's time, the last's time, x and angle):
+        it agrees within ``CORNER_AGREE_M`` and ``CORNER_AGREE_DEG`` of the last sighting and
+        comes no more than ``CORNER_MISS_S`` after it, else it begins a run. True when the
+        run with this sighting spans ``corner_seen_s`` (a real corner stays put; one frame's
+        false line is never turned). A fix without a sighting neither counts nor breaks the
+        run but after ``CORNER_MISS_S``."""
+        run = self._corner_run
+        if ln is None:
+            if run is not None and t - run[1] > CORNER_MISS_S:
+                self._corner_run = None
+            return False
+        since = t
+        if (run is not None and t - run[1] <= CORNER_MISS_S and abs(ln.x - run[2]) <= CORNER_AGREE_M
+                and abs(wrap(ln.angle - run[3])) <= math.radians(CORNER_AGREE_DEG)):
+            since = run[0]
+        self._corner_run = (since, t, float(ln.x), float(ln.angle))
+        return t - since >= self.config.corner_seen_s
 
     def _note_clear(self, t: float, clear: bool) -> None:
         """A fix at ``t`` s with nothing near (``clear``) goes on the run of clear fixes (its
@@ -115,13 +144,14 @@ class Perception:
 
     def _turn_onto(self, fix: WallFix, ln: WallLine) -> WallFix:
         """CORNER: the fix is re-referenced to the new wall (the estimate follows it from now
-        on), the integrators start over (their {I} axes turned with the wall) and the
-        detector forgets the old wall."""
+        on), the integrators start over (their {I} axes turned with the wall), the detector
+        forgets the old wall and the corner's findings are spent (the wall across the way and
+        the run of sightings were the corner's: the new wall is no longer across the way)."""
         self._set_mode(CORNER, f"inner corner {math.degrees(abs(ln.angle)):.0f} deg, new wall "
                                f"{ln.x:.2f} m: turning onto it")
         self.follower.reset_integral()
         self.detector.reset()
-        self._corner, self._end_ahead = None, None
+        self._corner, self._end_ahead, self._candidate, self._corner_run = None, None, None, None
         return _replace(fix, x=ln.x, psi=ln.psi, inliers=ln.inliers, inlier_mask=ln.inlier_mask,
                         extent=(math.nan, math.nan), end_seen=(False, False), others=(),
                         nis=math.nan)

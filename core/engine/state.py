@@ -47,7 +47,7 @@ ENGINE_STATE = (
     "mode_state", "_armed_t", "_health_t",
     # the wall's situation (perception)
     "_end_ahead", "_corner", "_situation_t", "_end_near_since", "_clear_since", "_candidate",
-    "corners_turned",
+    "_corner_run", "corners_turned",
     # the watchdog
     "_nav_t", "_down_since", "_stale_alerted", "_autopilot", "_sat_since", "_sat_alerted",
     "_consistency_alerted", "_depth_alert_t",
@@ -92,6 +92,8 @@ NOT_STATE: dict[str, dict[str, tuple[str, str]]] = {
         "_last_tick_t": (EPHEMERAL, "only the loop-period statistic"),
         "sent_monotonic": (EPHEMERAL, "wall clock of the last thrust command"),
         "_frame": (EPHEMERAL, "the latest frame, for display (its fix is last_fix)"),
+        "frame_fix": (EPHEMERAL, "the latest frame's fix as the detector judged it, before a "
+                                 "turn re-references it (last_fix): a run's second-line count"),
         "_tick_samples": (DERIVED, "the samples of the last tick, counted again every tick"),
         "_report_link": (CONFIG, "wiring: the link whose optional report was looked up"),
         "_report_to": (CONFIG, "wiring: that link's report method, or None"),

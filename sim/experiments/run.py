@@ -439,7 +439,8 @@ def _run(scenario: Any, seed: int | None, duration: float | None, record: str | 
             fix_checks.append((check_fix, eng.last_fix, cur[1] + len(block) // width))
         if eng.frame_id != frames_seen:
             frames_seen = eng.frame_id
-            fix_checks.append((check_second_lines, eng.last_fix, cur[1] + len(block) // width))
+            # (the frame's fix as judged: after a turn last_fix is re-referenced, its lines gone)
+            fix_checks.append((check_second_lines, eng.frame_fix, cur[1] + len(block) // width))
         if mode != mode_seen:
             mode_seen = mode
             mode_changes.append([round(t, 6), mode, eng.mode_reason])

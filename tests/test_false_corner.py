@@ -1,0 +1,156 @@
+"""A false corner never steers the vehicle into a wall (image campaign run 105, session 15).
+
+Run 105 (paper-waves, one wall, a 0.077 m/s current): one sonar frame's false second line (20
+inliers, the detector's floor) passed every corner test; the engine turned onto that phantom
+wall at once, re-referenced its estimate to it, refused every later fix of the real wall at the
+innovation gate and, in FAILSAFE, guarded only the phantom while the current set it onto the
+real wall. These flights are at fix fidelity (:mod:`sim.sonar.fixlevel`) on one straight wall
+in a current, with false corners injected into the detections the link delivers (:class:`Spiked`),
+scored on the simulator's true state (hull contacts, the sonar head's closest approach):
+
+- a corner is confirmed over fixes (``EngineConfig.corner_seen_s``) and sighted only by a line
+  above the detector's floor (``corner_min_inliers``): one frame never turns;
+- a turn spends the corner's findings (the wall across the way that was the corner);
+- the run's second-line count reads the frame's fix as judged, before a turn rewrites it.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import pytest
+
+from core.clock import run_lockstep
+from core.engine import Engine
+from core.fossen import wrap
+from core.messages import DetectedLine, SonarDetection
+from sim.scenario import PAPER_CALM, build, parse_scenario
+from sim.truth import sonar_xy
+
+#: paper-calm (x_d 2.5 m, 0.025 m/s along the wall) in a current setting it onto the wall
+IN_CURRENT = PAPER_CALM.replace("duration_s = 120.0", "duration_s = 90.0") + """
+[current]
+speed_mps = 0.08
+direction_deg = 0.0
+"""
+#: run 105's false line: 113 deg to the wall, its corner at the visible end, 0.47 m gap
+FALSE_ANGLE_DEG, FALSE_GAP_M = 113.0, 0.47
+
+
+def false_corner(det: SonarDetection, x: float = 1.05, inliers: int = 40) -> DetectedLine:
+    """A second line closing an inner corner ahead (+s, the direction of travel) at the
+    detection's visible end: it passes every geometric test of the engine's perception."""
+    a = math.radians(FALSE_ANGLE_DEG)
+    hi = float(det.extent[1])
+    return DetectedLine(x=x, psi=wrap(det.psi - a), inliers=inliers, angle=a,
+                        corner=(float(det.x), hi), corner_s=hi, corner_gap_m=FALSE_GAP_M)
+
+
+class Spiked:
+    """The simulated link with a false corner added to the detections captured at the times
+    ``at`` (s, each matched within 0.05 s); every other attribute is the link's."""
+
+    def __init__(self, link, at: tuple[float, ...], **line) -> None:
+        self.__dict__.update(_link=link, _at=at, _line=line, spiked=[])
+
+    def __getattr__(self, name):
+        return getattr(self._link, name)
+
+    def poll(self):
+        out = self._link.poll()
+        for i, s in enumerate(out):
+            if type(s) is SonarDetection and any(abs(s.t - a) < 0.05 for a in self._at) \
+                    and math.isfinite(s.x):
+                out[i] = dataclasses.replace(s, others=(false_corner(s, **self._line),))
+                self.spiked.append(s.t)
+        return out
+
+
+def fly(at: tuple[float, ...], modes: str = "", duration_s: float = 90.0, **line) -> dict:
+    """The flight with false corners at ``at``: its modes, contacts and closest approach."""
+    text = IN_CURRENT + (f"\n[modes]\n{modes}\n" if modes else "")
+    sc = parse_scenario(text, "false-corner", "test")
+    simulator, link, cfg = build(sc, 1, "fix")
+    spiked = Spiked(link, at, **line)
+    eng = Engine(spiked, cfg)
+    assert eng.command({"op": "arm"})["ok"]
+    closest, modes_seen, frames = [math.inf], [], []
+
+    def on_tick(e):
+        closest[0] = min(closest[0], simulator.world.clearance(sonar_xy(simulator.eta)))
+        if not modes_seen or modes_seen[-1][1] != e.mode:
+            modes_seen.append((round(e.t, 2), e.mode, e.mode_reason))
+        if e.frame_fix is not None and (not frames or frames[-1][0] is not e.frame_fix):
+            frames.append((e.frame_fix, e.last_fix, e._candidate))
+
+    run_lockstep(eng, spiked, duration_s, on_tick)
+    return {"modes": modes_seen, "contacts": len(simulator.contacts), "closest_m": closest[0],
+            "spiked": spiked.spiked, "frames": frames, "engine": eng}
+
+
+def test_one_frames_false_corner_in_a_current_turns_nothing():
+    """Run 105's case: one frame with a false corner (strong enough to sight one) while a
+    current sets the vehicle onto the wall: no CORNER (the unconfirmed line is a wall across
+    the way: WALL END holds on the wall until the fixes are clear again), the wall followed,
+    no contact."""
+    r = fly((30.0,))
+    assert r["spiked"] == [pytest.approx(30.0, abs=0.05)]
+    assert [m for _, m, _ in r["modes"]] == ["SEARCHING", "SERVOING", "WALL END", "SERVOING"], \
+        r["modes"]
+    assert r["modes"][2][2] == "wall across the way 1.05 m ahead: holding"
+    assert r["engine"].corners_turned == 0
+    assert r["contacts"] == 0 and r["closest_m"] > 2.0, r["closest_m"]
+
+
+def test_the_same_frame_turns_without_the_confirmation():
+    """The flight above with ``corner_seen_s`` 0 (the code before run 105's mend): the one
+    frame turns onto the phantom at once: what the confirmation stops."""
+    r = fly((30.0,), modes="corner_seen_s = 0.0", duration_s=32.0)
+    assert "CORNER" in [m for _, m, _ in r["modes"]], r["modes"]
+
+
+def test_a_false_line_at_the_detectors_floor_sights_no_corner():
+    """Run 105's false line had 20 inliers, the detector's ``min_inliers``: below
+    ``corner_min_inliers`` (25) it sights no corner even unconfirmed (``corner_seen_s`` 0)
+    and in three frames in a row: no CORNER, no contact."""
+    r = fly((30.0, 30.5, 31.0), modes="corner_seen_s = 0.0", duration_s=45.0, inliers=20)
+    assert len(r["spiked"]) == 3
+    assert "CORNER" not in [m for _, m, _ in r["modes"]], r["modes"]
+    assert r["contacts"] == 0 and r["closest_m"] > 2.0
+
+
+def test_a_turn_spends_the_corners_findings_and_the_frame_keeps_its_lines():
+    """A false corner forced (three agreeing frames, confirmed): at the turn the wall across
+    the way that was the corner is forgotten (``_turn_onto`` clears ``_candidate``), the
+    fix the estimate takes is re-referenced (no further lines) and the frame's fix as judged
+    (``frame_fix``, what a run counts second lines on) keeps its line."""
+    r = fly((30.0, 30.5, 31.0), duration_s=31.5)
+    assert [m for _, m, _ in r["modes"]][2:4] == ["WALL END", "CORNER"], r["modes"]
+    turned = [(f, last, cand) for f, last, cand in r["frames"] if last is not f]
+    assert len(turned) == 1, r["modes"]
+    f, last, cand = turned[0]
+    assert f.t == pytest.approx(31.0, abs=0.05) and len(f.others) == 1
+    assert last.others == () and last.x == pytest.approx(1.05) and cand is None
+    assert r["engine"]._corner_run is None and r["engine"]._corner is None
+
+
+def test_a_runs_second_line_count_reads_the_turning_frame():
+    """A run's ``second_lines`` counts every frame's further lines, the frame that turned a
+    corner too (its ``last_fix`` has none: before the mend the count missed them): the first
+    tank-circuit corner at fix fidelity, the count against every frame's own."""
+    from sim.experiments.run import run_scenario
+    from sim.scenario import load_scenario
+    seen, orig = [], Engine._take_fix
+
+    def take(self, fix, fr, apply=True):
+        seen.append(len(fix.others))
+        return orig(self, fix, fr, apply)
+
+    Engine._take_fix = take
+    try:
+        s = run_scenario(load_scenario("tank-circuit"), 1, duration=150.0, keep_series=False,
+                         fidelity="fix")["summary"]
+    finally:
+        Engine._take_fix = orig
+    assert s["corners_turned"] == 1
+    assert s["second_lines"] == sum(seen) and s["false_second_lines"] == 0
