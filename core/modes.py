@@ -521,6 +521,10 @@ TRANSITIONS: tuple[Transition, ...] = (
                when='an inner corner (a second line at 60-120 deg on the side of travel, at the wall\'s visible extent, its returns starting at the corner, with `corner_min_inliers` (25) inliers; a Ping360 sweep\'s: any) confirmed: sighted in fixes each within 0.3 m and 10 deg of the one before and at most 1.5 s after it for `corner_seen_s` (0.9 s: 3 fixes at 2 Hz; one frame\'s false line never turns, unconfirmed it is a wall across the way), whose wall is within max(x_d, look-ahead) and no nearer than the standoff; `corner_action` "turn"',
                does='the estimate is re-referenced to the new wall, the integrators start over, the corner\'s findings are spent, eqs. 7-8 yaw and translate onto it ("hold": WALL END instead)',
                sketch='inner corner (60-120 deg) ahead for 0.9 s of fixes, its wall <= max(x_d, 1.5 m)', guard='_turn_onto'),
+    Transition((M.CORNER,), M.SERVOING, 'fix',
+               when='"corner not confirmed: 4 fixes agree with the previous wall (1.62 m, 0.8 deg), not the new one turned onto 2.0 s ago: following it again": the detector re-acquired the wall against the estimate (more than `reacquire_frames` fixes refused by the innovation or jump gate that agree with each other) at the angle of the wall turned from (within `max_jump_psi_deg`)',
+               does='the estimate restarts on the fix, the integrators start over, the turn is forgotten; in another mode than CORNER a "warning" alert with that reason and the ladder goes on from the estimate',
+               sketch='re-acquired on the wall turned from: the corner was false', guard='_revert_turn'),
 )
 
 

@@ -154,3 +154,39 @@ def test_a_runs_second_line_count_reads_the_turning_frame():
         Engine._take_fix = orig
     assert s["corners_turned"] == 1
     assert s["second_lines"] == sum(seen) and s["false_second_lines"] == 0
+
+
+def test_a_false_corner_forced_is_reverted_by_the_real_walls_fixes():
+    """Three agreeing frames confirm a false corner (1.05 m, 113 deg) and the engine turns
+    onto it, in the current setting it onto the real wall. The real wall's fixes, refused by
+    the innovation gate against the phantom (NIS in the thousands), agree with each other:
+    after ``reacquire_frames`` + 1 of them the detector takes the wall again, at the angle
+    of the wall turned from, and the engine reverts with a reason the operator can read;
+    it follows the real wall to the end, no contact, the closest approach well off it."""
+    r = fly((30.0, 30.5, 31.0), duration_s=90.0)
+    modes = [m for _, m, _ in r["modes"]]
+    assert "CORNER" in modes, r["modes"]
+    # the phantom at 1.05 m put it in TOO NEAR at once: the revert is that mode's warning
+    # (in CORNER it is the mode change SERVOING), and TOO NEAR ends on the real wall
+    back = [a for a in r["engine"].alerts if a["text"].startswith("corner not confirmed")]
+    assert len(back) == 1 and back[0]["level"] == "warning", r["modes"]
+    assert 31.0 < back[0]["t"] < 34.0                # 4 fixes at 2 Hz after the turn
+    assert "4 fixes agree with the previous wall" in back[0]["text"]
+    assert r["modes"][-1][2].startswith("backed off to"), r["modes"]
+    assert modes[-1] == "SERVOING" and "LOST WALL" not in modes and "FAILSAFE" not in modes
+    assert r["engine"].corners_turned == 0
+    assert r["contacts"] == 0 and r["closest_m"] > 1.5, r["closest_m"]
+
+
+def test_a_false_corner_reverted_in_corner_is_a_mode_change_with_its_reason():
+    """The forced false corner 1.6 m away (beyond the standoff: the turn goes on in CORNER
+    while the real wall's fixes are refused): the revert is CORNER -> SERVOING with the
+    reason, no corner counted, no contact in the current."""
+    r = fly((30.0, 30.5, 31.0), duration_s=60.0, x=1.6)
+    assert [m for _, m, _ in r["modes"]] == ["SEARCHING", "SERVOING", "CORNER", "SERVOING"], \
+        r["modes"]
+    t, _, why = r["modes"][-1]
+    assert 31.0 < t < 34.0 and why.startswith("corner not confirmed: 4 fixes agree with the "
+                                              "previous wall"), r["modes"]
+    assert r["engine"].corners_turned == 0 and r["engine"]._pre_turn is None
+    assert r["contacts"] == 0 and r["closest_m"] > 2.0, r["closest_m"]

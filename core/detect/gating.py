@@ -11,23 +11,27 @@ from core.detect.config import DetectorConfig
 
 
 class FixGate:
-    """Judges one frame's fit; keeps the run of jump rejections that the re-acquisition
-    rule (:attr:`DetectorConfig.reacquire_frames`) counts."""
+    """Judges one frame's fit; keeps the runs of jump and of innovation rejections that the
+    re-acquisition rules (:attr:`DetectorConfig.reacquire_frames`) count."""
 
     def __init__(self) -> None:
         self._jumps: list[tuple[float, float]] = []
+        #: the run of innovation rejections: (x, psi, psi's innovation) each
+        self._gated: list[tuple[float, float, float]] = []
 
     def state(self) -> dict:
-        """The jumps seen (a recording's start, :mod:`core.engine.state`)."""
-        return {"_jumps": list(self._jumps)}
+        """The runs of rejections (a recording's start, :mod:`core.engine.state`)."""
+        return {"_jumps": list(self._jumps), "_gated": list(self._gated)}
 
     def restore(self, state: dict) -> None:
         """Take back what :meth:`state` gave."""
         self._jumps = list(state["_jumps"])
+        self._gated = list(state["_gated"])
 
     def reset(self) -> None:
-        """Forget the run of jump rejections."""
+        """Forget the runs of rejections."""
         self._jumps = []
+        self._gated = []
 
     def judge(self, cfg: DetectorConfig, N: int, inl: int, ratio: float, x: float,
               psi: float, ref: tuple[float, float] | None, nis: float = math.nan) -> str:
@@ -47,8 +51,12 @@ class FixGate:
             Normalised innovation squared against the prediction's variance
             (:func:`core.detect.detector.normalised_innovation`); NaN: no innovation gate.
             Above ``cfg.innovation_chi2`` the fix is rejected. Such rejections do not count
-            towards re-acquisition: the variance grows with dead-reckoning time, so the gate
-            widens by itself when the prediction is old.
+            towards the jump rule's re-acquisition (the variance grows with dead-reckoning
+            time, so the gate widens by itself when the prediction is old), but they have a
+            rule of their own (:meth:`_innovation_run`): the variance grows slowly, and an
+            estimate wrong with a small variance (one re-referenced to a false corner: image
+            campaign run 105 refused every fix of the real wall, 175-254 inliers, at NIS
+            6300-9030, for 150 s) must give way to fixes that agree with each other.
         """
         if N < cfg.min_inliers:
             return f"too few points ({N} < {cfg.min_inliers})"
@@ -61,10 +69,14 @@ class FixGate:
         if abs(psi) >= math.radians(85.0):
             return f"wall not in front (psi {math.degrees(psi):.1f} deg)"
         if ref is None or not (math.isfinite(ref[0]) and math.isfinite(ref[1])):
-            self._jumps = []
+            self._jumps, self._gated = [], []
             return "ok"
         if cfg.innovation_chi2 > 0.0 and math.isfinite(nis) and nis > cfg.innovation_chi2:
+            if self._innovation_run(cfg, x, psi, float(ref[1])):
+                self._jumps = []
+                return "ok"
             return f"innovation {nis:.1f} > chi2 {cfg.innovation_chi2:.2f}"
+        self._gated = []
         dx = abs(x - float(ref[0]))
         dpsi = abs(wrap(psi - float(ref[1])))
         lim_psi = math.radians(cfg.max_jump_psi_deg)
@@ -83,3 +95,23 @@ class FixGate:
         if dx > cfg.max_jump_x_m:
             return f"jump {dx:.2f} m > {cfg.max_jump_x_m:.2f} m"
         return f"jump {math.degrees(dpsi):.1f} deg > {cfg.max_jump_psi_deg:.1f} deg"
+
+    def _innovation_run(self, cfg: DetectorConfig, x: float, psi: float, ref_psi: float) -> bool:
+        """The re-acquisition rule of the innovation gate: a refused fix goes on the run of
+        innovation rejections when it agrees with the one before it, its distance within
+        ``max_jump_x_m`` and its angle's innovation (``psi - ref_psi``: a wrong estimate's
+        error in angle stays while the vehicle yaws, the fixes' own angles do not) within
+        ``max_jump_psi_deg``; else it begins a run. True (accept: the estimate is what is
+        wrong, the fix restarts it) when more than ``reacquire_frames`` agree. Fixes refused
+        before the innovation gate (too few points, no fit) neither count nor break the run;
+        one the innovation gate passes ends it (it agrees with the estimate)."""
+        d = wrap(psi - ref_psi)
+        run = self._gated
+        if run and (abs(x - run[-1][0]) > cfg.max_jump_x_m
+                    or abs(wrap(d - run[-1][2])) > math.radians(cfg.max_jump_psi_deg)):
+            run = []
+        self._gated = run + [(x, psi, d)]
+        if cfg.reacquire_frames and len(self._gated) > cfg.reacquire_frames:
+            self._gated = []
+            return True
+        return False

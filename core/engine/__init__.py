@@ -201,6 +201,8 @@ class Engine(ModeLadder, ControlLaws, Perception, LostWall, Evasion, Ident, Watc
         self._candidate: WallLine | None = None      # a wall across the way ahead (any)
         #: the run of agreeing corner sightings: (first t, last t, last x, last angle) or None
         self._corner_run: tuple[float, float, float, float] | None = None
+        #: the last turn: (its fix's t, the corner's angle) until a re-acquisition reverts it
+        self._pre_turn: tuple[float, float] | None = None
         self.mode_state.lost = LostState()
         self.mode_state.failsafe = FailsafeState()
 
@@ -465,6 +467,8 @@ class Engine(ModeLadder, ControlLaws, Perception, LostWall, Evasion, Ident, Watc
         fix_var = (dcfg.fix_sigma_x_m ** 2, math.radians(dcfg.fix_sigma_psi_deg) ** 2)
         turned = False
         self.frame_fix = fix   # as judged: last_fix is it re-referenced after a turn
+        if fix.accepted and self._pre_turn is not None:
+            self._revert_turn(fix)
         if fix.accepted:
             self._read_situation(fix, fr is None)
             turn = self._corner_to_turn()

@@ -9,7 +9,7 @@ from dataclasses import replace as _replace
 
 
 from core.detect import WallFix, WallLine
-from core.modes import CORNER, SERVOING, WALL_END
+from core.modes import CORNER, FAILSAFE, SERVOING, WALL_END
 from core.engine.config import (CORNER_AGREE_DEG, CORNER_AGREE_M, CORNER_ANGLE_DEG,
                                 CORNER_END_TOL_M, CORNER_GAP_M, CORNER_MISS_S, END_AGREE_M,
                                 WALL_END_HOLD_INSIDE_M, WALL_END_HYSTERESIS_M)
@@ -142,6 +142,39 @@ class Perception:
         reach = max(self.follower.setpoint.x_d, cfg.wall_end_lookahead_m)
         return ln if wants and ln.x <= reach else None
 
+    def _revert_turn(self, fix: WallFix) -> WallFix | None:
+        """A turn not confirmed by the fixes after it: the accepted ``fix`` (before the
+        estimate takes it) was taken by the detector's re-acquisition rule (its angle beyond
+        ``max_jump_psi_deg`` of the prediction on the new wall: fixes that agreed with each
+        other refused for more than ``reacquire_frames``) and its angle is the wall's the
+        engine turned from (``_pre_turn``: the new wall's predicted angle plus the corner's,
+        within ``max_jump_psi_deg``). The vehicle is back on the previous wall: CORNER becomes
+        SERVOING (in another mode the ladder goes on from the estimate this fix restarts, an
+        alert says why), the integrators start over, the turn is forgotten. Returns the fix
+        (unchanged) when it reverts, else None."""
+        pre = self._pre_turn
+        if pre is None or not fix.accepted:
+            return None
+        dcfg = self.detector.config
+        lim = math.radians(dcfg.max_jump_psi_deg)
+        psi_new = self.fusion.predicted_at(fix.t)[1]
+        if not (math.isfinite(psi_new) and abs(wrap(fix.psi - psi_new)) > lim):
+            return None   # the new wall's own fix
+        psi_old = wrap(psi_new + pre[1])
+        if abs(wrap(fix.psi - psi_old)) > lim:
+            return None   # re-acquired on some third wall: not a revert
+        self._pre_turn = None
+        self._corner, self._candidate, self._corner_run = None, None, None
+        self.follower.reset_integral()
+        why = (f"corner not confirmed: {dcfg.reacquire_frames + 1} fixes agree with the previous "
+               f"wall ({fix.x:.2f} m, {math.degrees(fix.psi):.1f} deg), not the new one turned "
+               f"onto {fix.t - pre[0]:.1f} s ago: following it again")
+        if self.mode == CORNER:
+            self._set_mode(SERVOING, why)
+        elif self.mode != FAILSAFE or not self.mode_state.failsafe.latched:
+            self._alert("warning", why)
+        return fix
+
     def _turn_onto(self, fix: WallFix, ln: WallLine) -> WallFix:
         """CORNER: the fix is re-referenced to the new wall (the estimate follows it from now
         on), the integrators start over (their {I} axes turned with the wall), the detector
@@ -152,6 +185,7 @@ class Perception:
         self.follower.reset_integral()
         self.detector.reset()
         self._corner, self._end_ahead, self._candidate, self._corner_run = None, None, None, None
+        self._pre_turn = (float(fix.t), float(ln.angle))   # the wall turned from: _revert_turn
         return _replace(fix, x=ln.x, psi=ln.psi, inliers=ln.inliers, inlier_mask=ln.inlier_mask,
                         extent=(math.nan, math.nan), end_seen=(False, False), others=(),
                         nis=math.nan)

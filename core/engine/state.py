@@ -47,7 +47,7 @@ ENGINE_STATE = (
     "mode_state", "_armed_t", "_health_t",
     # the wall's situation (perception)
     "_end_ahead", "_corner", "_situation_t", "_end_near_since", "_clear_since", "_candidate",
-    "_corner_run", "corners_turned",
+    "_corner_run", "_pre_turn", "corners_turned",
     # the watchdog
     "_nav_t", "_down_since", "_stale_alerted", "_autopilot", "_sat_since", "_sat_alerted",
     "_consistency_alerted", "_depth_alert_t",
@@ -385,16 +385,24 @@ def snapshot(engine: Any) -> EngineState:
     return EngineState(float(engine.t), parts)
 
 
+#: state added since version 3's first recordings, by part: what a recording without it
+#: restores (a state of its time: a false corner's confirmation and revert, session 15)
+ADDED_SINCE = {"engine": {"_corner_run": None, "_pre_turn": None},
+               "detector._gate": {"_gated": []}}
+
+
 def restore(engine: Any, state: EngineState) -> None:
     """Put ``state`` into ``engine`` (built from the same configuration, not yet ticked).
     Every part is decoded and checked before anything is set: on a StateError nothing
-    changed."""
+    changed. A part without an attribute of :data:`ADDED_SINCE` takes its value there."""
     decoded = {}
     for path in ("engine",) + COMPONENTS:
         want = set(ENGINE_STATE) if path == "engine" else set(component(engine, path).state())
         values = decode(state.parts[path])
         if not isinstance(values, dict):
             raise StateError(f"state part {path}: expected an object")
+        for k, v in ADDED_SINCE.get(path, {}).items():
+            values.setdefault(k, v)
         if set(values) != want:
             missing, extra = sorted(want - set(values)), sorted(set(values) - want)
             raise StateError(f"state part {path}: " + "; ".join(
