@@ -267,13 +267,19 @@ def _messages(path: str) -> tuple[list, int]:
     left out and counted; the file's own name (the journal's Log messages say it) as
     ``<file>``. ``data`` the message's value as the project's reader gives it (JSON text of
     it; a CDR message's the JSON record it reads into), ``schema`` the JSON schema's name (a
-    CDR channel's the one it stands for): a recording of JSON messages only (format 1, a tree
-    before the CDR channels) and one with them compare message for message."""
+    CDR channel's the one it stands for; a scene's spheres and format 3's point cloud of the
+    same returns left out): a recording of JSON messages only (format 1, a tree before the CDR
+    channels) and one with them compare message for message."""
     from mcap.reader import make_reader
     from core.recording import schemas as S
     from core.recording.reader import message_value
+    try:   # (a tree of format 3 or later: a CDR image's pixels, bytes, as its JSON's base64)
+        from core.recording.reader import json_default
+    except ImportError:
+        json_default = None
     json_title = {S.TICK_CDR.title: S.TICK_CDR.json_title, S.POLL_CDR.title: S.POLL_CDR.json_title,
-                  **{c.title: c.json_title for c in S.SAMPLE_CDR.values()}}
+                  **{c.title: c.json_title for c in S.SAMPLE_CDR.values()},
+                  "sensor_msgs/msg/Image": "foxglove.RawImage", "sonarservo_msgs/msg/Fix": "sonarservo.Fix"}
     out, status, seq = [], 0, []
     name = path.encode()
     with open(path, "rb") as fh:
@@ -284,7 +290,12 @@ def _messages(path: str) -> tuple[list, int]:
                 seq.append(m.sequence)
                 continue
             seq.append(m.sequence)
-            data = json.dumps(message_value(schema.name, channel.message_encoding, m.data)).encode()
+            if channel.topic == "/sonarservo/returns":   # format 3's: the spheres of a scene before
+                continue
+            value = message_value(schema.name, channel.message_encoding, m.data)
+            if channel.topic == "/sonarservo/wall_points":   # (format 3's without them)
+                value["entities"] = [{k: v for k, v in e.items() if k != "spheres"} for e in value["entities"]]
+            data = json.dumps(value, default=json_default).encode()
             out.append((channel.topic, json_title.get(schema.name, schema.name), m.log_time, m.publish_time,
                         data.replace(name, b"<file>")))
     # a message's sequence number counts the status rows before it (written once a second of

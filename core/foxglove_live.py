@@ -83,7 +83,8 @@ def known_topics() -> dict[str, dict]:
     view advertises them all at once (a topic advertised only once its first message comes
     would leave a layout's panel empty until then)."""
     topics = {S.POLL_TOPIC: S.POLL_CDR, S.IMAGE_TOPIC: S.COMPRESSED_IMAGE_SCHEMA, S.HEALTH_TOPIC: S.HEALTH_SCHEMA,
-              S.TICK_TOPIC: S.TICK_CDR, S.FIX_TOPIC: S.FIX_SCHEMA, S.SCENE_TOPIC: S.SCENE_UPDATE_SCHEMA,
+              S.TICK_TOPIC: S.TICK_CDR, S.FIX_TOPIC: S.FIX_CDR, S.SCENE_TOPIC: S.SCENE_UPDATE_SCHEMA,
+              S.RETURNS_TOPIC: S.POINT_CLOUD_SCHEMA,
               S.CONFIG_TOPIC: S.CONFIG_SCHEMA, S.TF_TOPIC: S.FRAME_TRANSFORM_SCHEMA}
     for name, dev in S.SAMPLE_TOPICS.items():
         topics[f"{S.INPUT}/{dev}"] = S.SAMPLE_CDR.get(name) or S.SAMPLE_SCHEMAS[name]

@@ -166,15 +166,21 @@ def test_an_old_dump_exports_to_the_messages_the_live_writer_wrote(run):
     same run hold the same ticks, fixes, scenes, journal logs, schemas and metadata."""
     summary, meta, msgs = run["read"]
     live_summary, live_meta, live = _read(run["direct"])
-    for topic in ("/sonarservo/tick", "/sonarservo/fix", "/sonarservo/wall_points", "/sonarservo/mode",
+    for topic in ("/sonarservo/tick", "/sonarservo/fix", "/sonarservo/mode",
                   "/sonarservo/alert", "/sonarservo/command", "/sonarservo/tf"):
         assert _data(msgs, topic) == _data(live, topic), topic
+    # the scene: the live one's returns are its point cloud (format 3), the dump's its spheres
+    no_spheres = lambda ms: [{**m, "entities": [{k: v for k, v in e.items() if k != "spheres"}  # noqa: E731
+                                                for e in m["entities"]]} for m in _data(ms, "/sonarservo/wall_points")]
+    assert no_spheres(msgs) == no_spheres(live)
+    assert len(_data(live, "/sonarservo/returns")) == len(_data(msgs, "/sonarservo/wall_points")) == 40
     assert len(_data(msgs, "/sonarservo/tick")) == 1000 and len(_data(msgs, "/sonarservo/fix")) == 40
-    # the live writer's tick is CDR (sonarservo_msgs/msg/Tick); an old dump's ticks hold the
-    # record their version wrote, kept as JSON under the JSON schema of format-1 recordings
-    schemas = {s.name: s.data for s in summary.schemas.values() if s.name != "sonarservo.Tick"}
+    # the live writer's tick and fix are CDR (sonarservo_msgs/msg/Tick, Fix); an old dump's hold
+    # the records their version wrote, kept as JSON under the JSON schemas of format-1 recordings
+    schemas = {s.name: s.data for s in summary.schemas.values() if s.name not in ("sonarservo.Tick", "sonarservo.Fix")}
     live_schemas = {s.name: s.data for s in live_summary.schemas.values()}
     assert schemas.items() <= live_schemas.items() and "sonarservo_msgs/msg/Tick" in live_schemas
+    assert "sonarservo_msgs/msg/Fix" in live_schemas
     assert meta == {k: v for k, v in live_meta.items() if k != "recording"}   # (format 1: JSON only)
 
 
@@ -190,7 +196,7 @@ def test_run_record_and_mcap_write_the_one_recording_that_replays_bit_for_bit(tm
     per_topic = Counter(t for t, *_ in msgs)
     assert per_topic["/sonarservo/tick"] == per_topic["/sonarservo/in/poll"] == 150
     assert per_topic["/sonarservo/in/sonar"] == per_topic["/sonarservo/sonar/image"] > 0
-    assert set(meta) == {"header", "summary", "recording"} and meta["recording"]["format"] == "2"
+    assert set(meta) == {"header", "summary", "recording"} and meta["recording"]["format"] == "3"
     rep = replay(load_inputs(out))
     assert rep["exact"] and rep["ticks"] == 150 and rep["ticks_mode_differs"] == 0
     assert sorted(f.name for f in tmp_path.iterdir()) == ["r.mcap"]   # no temporary dump

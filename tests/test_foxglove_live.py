@@ -91,7 +91,7 @@ class FoxgloveClient:
 
 
 #: a CDR channel's JSON schema: the records it decodes into (core.recording.cdr) are those
-_AS_JSON = {S.TICK_CDR.title: S.TICK_SCHEMA, S.POLL_CDR.title: S.POLL_SCHEMA,
+_AS_JSON = {S.TICK_CDR.title: S.TICK_SCHEMA, S.POLL_CDR.title: S.POLL_SCHEMA, S.FIX_CDR.title: S.FIX_SCHEMA,
             **{c.title: S.SAMPLE_SCHEMAS[n] for n, c in S.SAMPLE_CDR.items()}}
 
 
@@ -149,8 +149,8 @@ def test_live_view_of_a_real_core_serves_tick_fix_and_image_as_the_recording_hol
 
         def accepted_fix_of_a_frame_seen() -> bool:  # a fix and the frame it came from, both seen
             frame_t = {json.loads(p)["t"] for _, p in client.got.get(S.SONAR_TOPIC, [])}
-            return any(json.loads(p)["accepted"] and json.loads(p)["t"] in frame_t
-                       for _, p in client.got.get(S.FIX_TOPIC, []))
+            fixes = [_decoded(client, S.FIX_TOPIC, p) for _, p in client.got.get(S.FIX_TOPIC, [])]
+            return any(f["accepted"] and f["t"] in frame_t for f in fixes)
         enough = lambda: (len(client.got.get(S.TICK_TOPIC, [])) >= 40 and client.got.get(S.IMAGE_TOPIC)
                           and accepted_fix_of_a_frame_seen())
         assert client.pump(enough, 90), {k: len(v) for k, v in client.got.items()}
@@ -188,7 +188,8 @@ def test_live_view_of_a_real_core_serves_tick_fix_and_image_as_the_recording_hol
     for _, payload in client.got[S.TICK_TOPIC]:            # the same messages as the file's
         assert by_t[_decoded(client, S.TICK_TOPIC, payload)["t"]] == _decoded(client, S.TICK_TOPIC, payload)
     fix_t = {m.data["t"]: m.data for m in got.topic(S.FIX_TOPIC)}
-    assert all(fix_t[json.loads(p)["t"]] == json.loads(p) for _, p in client.got[S.FIX_TOPIC])
+    live_fixes = [_decoded(client, S.FIX_TOPIC, p) for _, p in client.got[S.FIX_TOPIC]]
+    assert live_fixes and all(fix_t[f["t"]] == f for f in live_fixes)
     rec_images = {m.data["data"] for m in got.topic(S.IMAGE_TOPIC)}
     assert all(json.loads(p)["data"] in rec_images for _, p in client.got[S.IMAGE_TOPIC])
     commands = [m.data for m in got.topic(f"{S.JOURNAL}/command")]

@@ -4,7 +4,6 @@ against Foxglove's own message definitions (foxglove-sdk). A killed core's recor
 recovery: tests/test_recording_recovery.py; a full disk: tests/test_recording_full_disk.py."""
 from __future__ import annotations
 
-import base64
 import json
 import re
 import zlib
@@ -16,7 +15,7 @@ import pytest
 from mcap.reader import make_reader
 
 from core.recording import schemas as S
-from core.recording.reader import message_value
+from core.recording.reader import json_default, message_value
 from sim.experiments.run import run_scenario
 from sim.scenario import load_scenario
 
@@ -56,7 +55,8 @@ def test_recording_keeps_every_input_output_and_the_configuration(recorded):
     k = next(i for i, (t, *_) in enumerate(msgs) if t == "/sonarservo/sonar/image")
     img, axes = msgs[k][3], msgs[k + 1][3]   # the raw image, then its frame's axes
     assert msgs[k + 1][0] == "/sonarservo/in/sonar" and img["encoding"] == "mono8"
-    pixels = base64.b64decode(img["data"])
+    pixels = img["data"]   # (sensor_msgs/msg/Image: the pixels as they are)
+    assert type(pixels) is bytes
     assert (img["height"], img["width"], img["step"]) == (axes["n_bins"], axes["n_beams"], axes["n_beams"])
     assert len(pixels) == axes["n_bins"] * axes["n_beams"] and zlib.crc32(pixels) == axes["image_crc32"]
     assert summ.statistics.message_count == len(msgs)
@@ -68,25 +68,25 @@ def test_every_message_validates_against_its_schema_and_foxglove_definitions(rec
     summ, msgs = _official(path)
     # a CDR channel's records (ros2msg schema) against the JSON schema they stand for
     as_json = {S.TICK_CDR.title: S.TICK_SCHEMA, S.POLL_CDR.title: S.POLL_SCHEMA,
+               S.IMAGE_CDR.title: S.IMAGE_SCHEMA, S.FIX_CDR.title: S.FIX_SCHEMA,
                **{c.title: S.SAMPLE_SCHEMAS[n] for n, c in S.SAMPLE_CDR.items()}}
     json_of = {sid: as_json[s.name] if s.encoding == "ros2msg" else json.loads(s.data)
                for sid, s in summ.schemas.items()}
-    assert sum(s.encoding == "ros2msg" for s in summ.schemas.values()) == 6
+    assert sum(s.encoding == "ros2msg" for s in summ.schemas.values()) == 8
     validators = {sid: jsonschema.Draft202012Validator(js) for sid, js in json_of.items()}
     for js in json_of.values():
         jsonschema.Draft202012Validator.check_schema(js)
-    for topic, sch, _, d in msgs:
-        validators[sch.id].validate(d)
+    for topic, sch, _, d in msgs:   # (a CDR image's pixels as its JSON's base64)
+        validators[sch.id].validate(json.loads(json.dumps(d, default=json_default)))
     names = {sch.name for _, sch, _, _ in msgs}
-    assert {"foxglove.RawImage", "foxglove.Log", "foxglove.SceneUpdate", "foxglove.FrameTransform"} <= names
+    assert {"sensor_msgs/msg/Image", "foxglove.Log", "foxglove.SceneUpdate", "foxglove.FrameTransform"} <= names
     # Foxglove's own definitions: the SDK's field list is our schema's, and the messages build its objects
-    for name in ("RawImage", "Log"):
-        schema = json.loads(next(s.data for s in summ.schemas.values() if s.name == f"foxglove.{name}"))
+    for name, schema in (("RawImage", S.IMAGE_SCHEMA), ("Log", S.LOG_SCHEMA)):
         sdk_fields = re.findall(r":param (\w+):", getattr(fm, name).__doc__)
         assert sorted(schema["properties"]) == sorted(sdk_fields)
     for topic, sch, _, d in msgs:
-        if sch.name == "foxglove.RawImage":
-            fm.RawImage(**{**d, "timestamp": fm.Timestamp(**d["timestamp"]), "data": base64.b64decode(d["data"])})
+        if sch.name == "sensor_msgs/msg/Image":   # the record it reads into is a RawImage's
+            fm.RawImage(**{**d, "timestamp": fm.Timestamp(**d["timestamp"])})
         elif sch.name == "foxglove.Log":
             levels = {lv.value: lv for lv in (fm.LogLevel.Unknown, fm.LogLevel.Debug, fm.LogLevel.Info,
                                               fm.LogLevel.Warning, fm.LogLevel.Error, fm.LogLevel.Fatal)}

@@ -16,7 +16,7 @@ import pytest
 from core import messages as M
 from core.jsonable import jsonable
 from core.recording import build as X
-from core.recording import codec
+from core.recording import cdr, codec
 
 DATA = Path(__file__).parent / "data"
 
@@ -183,7 +183,13 @@ def test_a_real_time_recorder_writes_the_image_as_png_checked_by_the_same_crc():
     with pytest.raises(ValueError, match=r"^sonar image: its pixels fail their CRC \(damaged data\)$"):
         codec.frame_from_json(axes, codec.png_image_message(other, 5))
     raw = list(item_messages(("poll", 1.0, True, [fr], 0, 0), lambda t: int(t * 1e9)))
-    assert [s["title"] for topic, s, *_ in raw if topic == S.IMAGE_TOPIC] == ["foxglove.RawImage"]
+    assert [s["title"] for topic, s, *_ in raw if topic == S.IMAGE_TOPIC] == ["sensor_msgs/msg/Image"]
+    (cdr_img,) = [cdr.image_from_cdr(m) for topic, _, _, m, _ in raw if topic == S.IMAGE_TOPIC]
+    assert np.array_equal(codec.frame_from_json(axes, cdr_img).image, fr.image)
+    with pytest.raises(ValueError, match=r"^sonar image: its pixels fail their CRC \(damaged data\)$"):
+        codec.frame_from_json(axes, cdr.image_from_cdr(cdr.image_cdr(other.image, 5)))
+    old = list(item_messages(("poll", 1.0, True, [fr], 0, 0), lambda t: int(t * 1e9), binary=False))
+    assert [s["title"] for topic, s, *_ in old if topic == S.IMAGE_TOPIC] == ["foxglove.RawImage"]
 
 
 def test_a_sample_written_as_an_older_recorder_wrote_it_reads_back_by_name_with_its_defaults():

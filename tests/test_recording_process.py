@@ -9,7 +9,7 @@ from core.clock import run_lockstep
 from core.engine import Engine
 from core.recording import open_recorder
 from core.recording.process import ProcessRecorder
-from core.recording.reader import read_recording
+from core.recording.reader import json_default, read_recording
 from core.recording.writer import McapRecorder
 from sim.scenario import build, load_scenario
 
@@ -43,7 +43,7 @@ def _record(rec, seconds: float, engine=Engine) -> None:
 def _messages(path) -> tuple[list, dict]:
     r = read_recording(path)
     assert r.finished and r.cut is None and not r.damage
-    msgs = [(m.topic, _strip(json.loads(json.dumps(m.data)))) for m in r.messages
+    msgs = [(m.topic, _strip(json.loads(json.dumps(m.data, default=json_default)))) for m in r.messages
             if not m.topic.endswith("/recorder")]
     return msgs, {k: {kk: vv for kk, vv in v.items() if kk != "t"} for k, v in r.metadata.items()}
 

@@ -236,14 +236,16 @@ def mcap_to_jsonl(recording: str | Path, out: str | Path | IO[str],
     ExportError
         An unreadable recording (named, with what is wrong), an unwritable ``out``.
     """
-    from core.recording.reader import Recording, RecordingReadError, iter_recording
+    from core.recording.reader import Recording, RecordingReadError, iter_recording, json_default
     rec = Recording(str(recording))
 
     def write(fh: IO[str]) -> int:
         n = 0
         for m in iter_recording(recording, rec):
+            # (a CDR image's pixels, bytes, as the base64 its JSON message held: json_default)
             fh.write(json.dumps({"topic": m.topic, "schema": m.schema, "log_time": m.log_time,
-                                 "sequence": m.sequence, "data": m.data}, separators=(",", ":")) + "\n")
+                                 "sequence": m.sequence, "data": m.data}, separators=(",", ":"),
+                                default=json_default) + "\n")
             n += 1
         for name, data in rec.metadata.items():
             fh.write(json.dumps({"metadata": name, "data": data}, separators=(",", ":")) + "\n")

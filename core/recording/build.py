@@ -18,6 +18,8 @@ import json
 import math
 from typing import Any
 
+from numpy import ndarray as _ndarray
+
 from core.modes import MODE_ALERT_LEVELS
 
 FRAME = "sonar"
@@ -109,11 +111,15 @@ def _inlier_mask(rec: dict, n: int) -> list:
     """A recorded fix's ``points_inlier`` for its ``n`` points: the record's list if it is one
     of that length, else every point an inlier."""
     mask = rec.get("points_inlier")
+    if mask.__class__ is _ndarray and mask.ndim == 1:   # the engine's own (format 3's record)
+        mask = mask.tolist()
     return mask if isinstance(mask, list) and len(mask) == n else [True] * n
 
 
 def _points(rec: dict) -> list[tuple[float, float, bool]]:
     pts = rec.get("points")
+    if pts.__class__ is _ndarray:   # the engine's own array (format 3's record)
+        pts = pts.tolist()
     if not isinstance(pts, list):
         return []
     mask = _inlier_mask(rec, len(pts))
@@ -137,6 +143,47 @@ def _sphere(X: Any, Y: Any, inlier: bool) -> dict:
     """One first return of a fix's scene: a 4 cm sphere at (X, Y, 0) in frame ``sonar``."""
     return {"pose": {"position": {"x": X, "y": Y, "z": 0.0}, "orientation": _IDENTITY},
             "size": {"x": 0.04, "y": 0.04, "z": 0.04}, "color": _INLIER if inlier else _OUTLIER}
+
+
+#: a return's fields in ``/sonarservo/returns`` (``foxglove.PointCloud``): float32 each (7)
+_CLOUD_FIELDS = [{"name": n, "offset": 4 * i, "type": 7} for i, n in enumerate(("x", "y", "z", "inlier"))]
+
+
+def returns_cloud(rec: dict, ns: int) -> dict:
+    """``foxglove.PointCloud`` of a fix's first returns (format 3; before it they were the
+    scene's spheres): in frame ``sonar``, each point ``x``, ``y``, ``z`` = 0 (m) and ``inlier``
+    (1 or 0; the 3D panel colours by it) as float32, a return that is not a finite pair left
+    out (as the scene left it out)."""
+    import base64
+
+    import numpy as np
+    pts = rec.get("points")
+    try:
+        xy = np.asarray(pts if pts is not None and len(pts) else np.zeros((0, 2)), dtype=np.float64)
+    except (TypeError, ValueError):
+        xy = np.zeros((0, 2))
+    if xy.ndim != 2 or xy.shape[1] < 2:
+        xy = np.zeros((0, 2))
+    out = np.zeros((len(xy), 4), dtype="<f4")
+    out[:, :2] = xy[:, :2]
+    out[:, 3] = _inlier_mask(rec, len(xy))
+    out = out[np.isfinite(xy[:, :2]).all(axis=1)]
+    return {"timestamp": _stamp(ns), "frame_id": FRAME, "pose": _ORIGIN, "point_stride": 16,
+            "fields": _CLOUD_FIELDS, "data": base64.b64encode(out.tobytes()).decode("ascii")}
+
+
+def wall_line_scene(rec: dict, ns: int) -> dict:
+    """``foxglove.SceneUpdate`` of one fix without its returns (format 3: those are
+    :func:`returns_cloud`): the fitted line over the returns' extent along it, the label, the
+    arrow, as :func:`wall_scene` draws them."""
+    import numpy as np
+    pts = rec.get("points")
+    try:
+        xy = np.asarray(pts if pts is not None and len(pts) else np.zeros((0, 2)), dtype=np.float64)
+        xy = xy[np.isfinite(xy).all(axis=1)] if xy.ndim == 2 and xy.shape[1] == 2 else np.zeros((0, 2))
+    except (TypeError, ValueError):
+        xy = np.zeros((0, 2))
+    return _scene(rec, ns, xy, [])
 
 
 def wall_scene(rec: dict, ns: int) -> dict:
@@ -207,9 +254,14 @@ def fix_points(rec: dict) -> tuple[tuple, tuple, list, list] | None:
     :func:`wall_scene_bytes`); None for any other (no points, one not a pair of finite
     floats: the slow way then, the same bytes)."""
     pts = rec.get("points")
-    if pts.__class__ is not list or not pts or set(map(type, pts)) != {list} or set(map(len, pts)) != {2}:
+    if pts.__class__ is _ndarray:   # the engine's own (n, 2) array (format 3's record: not made a list)
+        if pts.ndim != 2 or pts.shape[1] != 2 or not len(pts) or pts.dtype != float:
+            return None
+        xs, ys = tuple(pts[:, 0].tolist()), tuple(pts[:, 1].tolist())
+    elif pts.__class__ is not list or not pts or set(map(type, pts)) != {list} or set(map(len, pts)) != {2}:
         return None
-    xs, ys = zip(*pts)
+    else:
+        xs, ys = zip(*pts)
     if set(map(type, xs)) != {float} or set(map(type, ys)) != {float} or not (
             all(map(_isfinite, xs)) and all(map(_isfinite, ys))):
         return None
@@ -283,7 +335,10 @@ def _scene(rec: dict, ns: int, pts: list, spheres: list) -> dict:
     if x is not None and psi is not None:
         c, s = math.cos(psi), math.sin(psi)
         fx, fy = x * c, -x * s                 # foot of the normal; along the line: (s, c)
-        along = [(X - fx) * s + (Y - fy) * c for X, Y, _ in pts]
+        if pts.__class__ is _ndarray:          # (n, 2) finite X, Y (wall_line_scene's)
+            along = ((pts[:, 0] - fx) * s + (pts[:, 1] - fy) * c).tolist()
+        else:
+            along = [(X - fx) * s + (Y - fy) * c for X, Y, _ in pts]
         lo, hi = (min(along), max(along)) if len(along) >= 2 else (-2.0, 2.0)
         lines.append({"type": 0, "pose": _ORIGIN, "thickness": 0.03, "scale_invariant": False,
                       "points": [{"x": fx + a * s, "y": fy + a * c, "z": 0.0} for a in (lo, hi)],

@@ -306,9 +306,179 @@ def _fixed_decoder(spec: tuple) -> Callable[[bytes], dict]:
     return decode
 
 
+# ---------------------------------------------------------------------- the sonar image
+#: a ``sensor_msgs/msg/Image`` of the recorder's (frame ``sonar_image``, ``mono8``) up to its
+#: pixels: the stamp, the frame's id, height, width, the encoding, is_bigendian, step, the count
+_IMAGE_HEAD = struct.Struct("<IiII12sIII6sBxII")
+_IMAGE_ID, _MONO8 = b"sonar_image\x00", b"mono8\x00"
+
+
+def image_cdr(pixels: Any, ns: int) -> bytes:
+    """The ``sensor_msgs/msg/Image`` message of a frame's 8-bit image (``pixels``: its
+    ``(rows, columns)`` uint8 array, C-contiguous: rows = range bins, columns = beams),
+    stamped ``ns`` (ns since the epoch): ``mono8``, step = width, the pixels as they are."""
+    rows, cols = pixels.shape
+    sec, nsec = divmod(int(ns), 1_000_000_000)
+    return b"".join((_IMAGE_HEAD.pack(HEADER_U32, sec, nsec, len(_IMAGE_ID), _IMAGE_ID, rows, cols,
+                                      len(_MONO8), _MONO8, 0, cols, rows * cols), pixels.data))
+
+
+def _u32(data: bytes, at: int, what: str) -> tuple[int, int]:
+    """A uint32 at byte ``at`` of the message aligned to 4 (the header counted): its value and
+    the byte after it."""
+    at += -(at - 4) % 4
+    if at + 4 > len(data):
+        raise CdrError(f"cut short before {what} (byte {at} of {len(data)})")
+    return struct.unpack_from("<I", data, at)[0], at + 4
+
+
+def image_from_cdr(data: bytes) -> dict:
+    """The ``foxglove.RawImage`` JSON message's dict of a ``sensor_msgs/msg/Image`` message
+    (``timestamp``, ``frame_id``, ``width``, ``height``, ``encoding``, ``step``, ``data``):
+    ``data`` the pixels' bytes as they are (the JSON's base64 decoded;
+    :func:`core.recording.codec.image_data` takes either).
+
+    Raises
+    ------
+    CdrError
+        Cut short, another encapsulation, a string not terminated, a count of pixels past the
+        message's end or short of it (each field and byte named).
+    """
+    _check_header(data, 12)
+    sec, nsec = struct.unpack_from("<iI", data, 4)
+    frame_id, at = _read_string(data, 12, "header.frame_id")
+    height, at = _u32(data, at, "height")
+    width, at = _u32(data, at, "width")
+    encoding, at = _read_string(data, at, "encoding")
+    if at + 1 > len(data):
+        raise CdrError(f"cut short before is_bigendian (byte {at} of {len(data)})")
+    step, at = _u32(data, at + 1, "step")
+    n, at = _u32(data, at, "data")
+    if at + n != len(data):
+        raise CdrError(f"data: {n} bytes at byte {at} {'run past' if at + n > len(data) else 'fall short of'} "
+                       f"the message's {len(data)}")
+    return {"timestamp": {"sec": sec, "nsec": nsec}, "frame_id": frame_id, "width": width, "height": height,
+            "encoding": encoding, "step": step, "data": data[at:]}
+
+
+# ------------------------------------------------------------------------------ the fix
+#: the fix's numbers (float64, NaN for null) in the schema's order, then inliers and accepted
+FIX_FLOATS = ("t", "x", "psi", "psi_deg", "inlier_ratio", "rms_m", "compute_ms", "nis")
+_FIX_HEAD = struct.Struct("<I8dI?")
+#: the keys of the engine's fix record (with the message's psi_deg), in its order: a decoded
+#: fix's keys come in this order, any other key of ``more`` after them (before the points)
+_FIX_ORDER = ("t", "x", "psi", "psi_deg", "inliers", "inlier_ratio", "rms_m", "accepted", "reason",
+              "method", "alternatives", "compute_ms", "extent", "end_seen", "nis", "others")
+_FIX_FIELDS = frozenset((*FIX_FLOATS, "inliers", "accepted", "reason", "method", "points", "points_inlier"))
+
+
+def _f_or_nan(v: Any) -> float:
+    try:
+        return _f(v)
+    except (TypeError, ValueError):
+        return _NAN
+
+
+def fix_cdr(rec: dict, more: Callable[[dict], str]) -> bytes:
+    """The ``sonarservo_msgs/msg/Fix`` message of a fix's message ``rec`` (the engine's fix
+    record with ``psi_deg``; ``points`` an ``(n, 2)`` array or list of ``[X, Y]``,
+    ``points_inlier`` n flags): its numbers as fields (NaN for null), the points as one float64
+    array, the flags as one bool array, ``more`` (a JSON encoder) of its other keys."""
+    import numpy as np
+    pts = np.ascontiguousarray(rec.get("points", ()), dtype="<f8").reshape(-1)
+    mask = rec.get("points_inlier")
+    flags = np.ascontiguousarray(() if mask is None else mask, dtype=bool).reshape(-1)
+    accepted = rec.get("accepted")
+    inliers = rec.get("inliers")
+    head = _FIX_HEAD.pack(HEADER_U32, *[_f_or_nan(rec.get(k)) for k in FIX_FLOATS],
+                          int(inliers) if isinstance(inliers, (int, float)) and inliers == inliers else 0,
+                          bool(accepted))
+    parts = [head]
+    at = _FIX_HEAD.size - 4            # (counted from after the header)
+    pad = -at % 4
+    parts.append(b"\x00" * pad + struct.pack("<I", pts.size))
+    at += pad + 4
+    if pts.size:
+        pad = -at % 8
+        parts += [b"\x00" * pad, pts.data]
+        at += pad + 8 * pts.size
+    pad = -at % 4
+    parts += [b"\x00" * pad + struct.pack("<I", flags.size), flags.data]
+    at += pad + 4 + flags.size
+    rest = {k: v for k, v in rec.items() if k not in _FIX_FIELDS}
+    for text in (str(rec.get("reason", "")), str(rec.get("method", "")), more(rest)):
+        parts.append(_string(text, at))
+        at += len(parts[-1])
+    return b"".join(parts)
+
+
+def fix_from_cdr(data: bytes) -> dict:
+    """The ``sonarservo.Fix`` JSON message's dict of a ``sonarservo_msgs/msg/Fix`` message: the
+    record's keys (:data:`_FIX_ORDER`, then ``more``'s others, then ``points`` as a list of
+    ``[X, Y]`` and ``points_inlier``), a non-finite number None.
+
+    Raises
+    ------
+    CdrError
+        Cut short, another encapsulation, a count past its end, a flag that is not 0 or 1, a
+        string not terminated, ``more`` not a JSON object, bytes after its last field.
+    """
+    import json
+
+    import numpy as np
+    _check_header(data, _FIX_HEAD.size)
+    v = _FIX_HEAD.unpack_from(data, 0)
+    n, at = _u32(data, _FIX_HEAD.size, "points")
+    if n:
+        at += -(at - 4) % 8
+        if n % 2 or at + 8 * n > len(data):
+            raise CdrError(f"points: {n} float64s at byte {at} {'run past the message' if n % 2 == 0 else 'are not X, Y pairs'}"
+                           f" ({len(data)} bytes)")
+        pts = np.frombuffer(data, "<f8", n, at)
+        at += 8 * n
+        points = pts.reshape(-1, 2).tolist() if np.isfinite(pts).all() else [
+            [_n(a), _n(b)] for a, b in pts.reshape(-1, 2).tolist()]
+    else:
+        points = []
+    k, at = _u32(data, at, "points_inlier")
+    if at + k > len(data):
+        raise CdrError(f"points_inlier: {k} flags at byte {at} run past the message's {len(data)} bytes")
+    flags = np.frombuffer(data, np.uint8, k, at)
+    if k and flags.max() > 1:
+        bad = int(np.argmax(flags > 1))
+        raise CdrError(f"points_inlier[{bad}] at byte {at + bad} is {int(flags[bad])}, not a bool (0 or 1)")
+    at += k
+    reason, at = _read_string(data, at, "reason")
+    method, at = _read_string(data, at, "method")
+    text, at = _read_string(data, at, "more")
+    if at != len(data):
+        raise CdrError(f"{len(data) - at} bytes after its last field")
+    try:
+        more = json.loads(text)
+    except ValueError as exc:
+        raise CdrError(f"more: its text at byte {at - len(text.encode()) - 1} is not JSON ({exc})") from None
+    if more.__class__ is not dict:
+        raise CdrError("more: not a JSON object")
+    nums = dict(zip(FIX_FLOATS, v[1:9]))
+    known = {**{k: _n(x) for k, x in nums.items()}, "inliers": v[9], "accepted": v[10], "reason": reason,
+             "method": method}
+    out = {}
+    for key in _FIX_ORDER:
+        if key in known:
+            out[key] = known[key]
+        elif key in more:
+            out[key] = more.pop(key)
+    out.update(more)
+    out["points"] = points
+    out["points_inlier"] = flags.astype(bool).tolist()
+    return out
+
+
 #: per CDR schema name: its message's decoder (bytes -> the JSON message's dict)
 DECODERS: dict[str, Callable[[bytes], dict]] = {
     S.TICK_CDR.title: tick_from_cdr,
+    S.IMAGE_CDR.title: image_from_cdr,
+    S.FIX_CDR.title: fix_from_cdr,
     S.POLL_CDR.title: _fixed_decoder(POLL),
     **{S.SAMPLE_CDR[name].title: _fixed_decoder(spec) for name, spec in SAMPLES.items()}}
 

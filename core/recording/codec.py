@@ -188,13 +188,14 @@ def image_png(fr: M.SonarFrame) -> bytes:
     return png.tobytes()
 
 
-def _pixels(fr: M.SonarFrame) -> np.ndarray:
+def pixels(fr: M.SonarFrame) -> np.ndarray:
+    """A frame's 8-bit image as a C-contiguous uint8 array (rows = range bins)."""
     return np.ascontiguousarray(fr.image, dtype=np.uint8)
 
 
 def image_crc32(fr: M.SonarFrame) -> int:
     """CRC-32 (zlib's) of a frame's pixels, row by row: what its axes record as ``image_crc32``."""
-    return zlib.crc32(_pixels(fr))
+    return zlib.crc32(pixels(fr))
 
 
 def image_message(fr: M.SonarFrame, ns: int) -> dict:
@@ -202,7 +203,7 @@ def image_message(fr: M.SonarFrame, ns: int) -> dict:
     (range bins) of ``width`` = ``step`` pixels (beams), base64 (a JSON message's bytes).
     Written as it is: the chunk's LZ4 is the compression (a sonar image's speckle leaves a PNG
     at ~75 % of its pixels, for 3 ms of encoding a frame; docs/RECORDINGS.md)."""
-    img = _pixels(fr)
+    img = pixels(fr)
     rows, cols = img.shape
     return {"timestamp": stamp(ns), "frame_id": "sonar_image", "width": int(cols), "height": int(rows),
             "encoding": "mono8", "step": int(cols), "data": base64.b64encode(img).decode("ascii")}
@@ -221,7 +222,7 @@ def image_message_bytes(fr: M.SonarFrame, ns: int) -> bytes:
     gives (``core.recording.build.ENCODE``), without that encoder scanning the base64 text
     (a frame's 130 kB) for characters to escape, which base64 has none of: ``data``, the
     message's last field, written in after the rest."""
-    img = _pixels(fr)
+    img = pixels(fr)
     rows, cols = img.shape
     head = _encode({"timestamp": stamp(ns), "frame_id": "sonar_image", "width": int(cols), "height": int(rows),
                    "encoding": "mono8", "step": int(cols), "data": ""})
@@ -326,7 +327,8 @@ def image_data(image: dict) -> ImageData:
         raise ValueError(f"sonar image encoding {enc!r}: expected mono8")
     try:
         w, h, step = int(image["width"]), int(image["height"]), int(image["step"])
-        raw = _b64decode(image["data"])
+        raw = image["data"]   # a sensor_msgs/msg/Image's pixels as they are (format 3), else base64
+        raw = raw if raw.__class__ is bytes else _b64decode(raw)
     except (binascii.Error, TypeError, KeyError, ValueError, OverflowError) as exc:
         raise ValueError(f"sonar image: its size or data does not read ({_short(exc)})") from None
     if not (w > 0 and h > 0):

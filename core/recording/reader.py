@@ -68,6 +68,16 @@ def _cdr_decoder(schema: str) -> Any:
     return unknown
 
 
+def json_default(value: Any) -> str:
+    """``json.dumps``' ``default`` for a message's value as this reader gives it: the one
+    value that is not JSON, a CDR image's pixels (bytes, since format 3), as the base64 text
+    its JSON message (format 2) held (``sonarservo export --jsonl``)."""
+    if isinstance(value, (bytes, bytearray, memoryview)):
+        import base64
+        return base64.b64encode(value).decode("ascii")
+    raise TypeError(f"Object of type {type(value).__name__} is not JSON serializable")
+
+
 def message_value(schema: str, message_encoding: str, data: bytes) -> dict:
     """One message's value as :func:`iter_recording` gives it: a CDR message's (the tick, the
     poll, the DVL, gyro, attitude and depth samples since format 2) the JSON message's dict

@@ -44,7 +44,10 @@ topic                          schema                what
 /sonarservo/tick               sonarservo_msgs/msg/  estimate, tau, errors, mode per tick
                                Tick (CDR)
 /sonarservo/fix                sonarservo.Fix        every fix, its points and reason
-/sonarservo/wall_points        foxglove.SceneUpdate  the fix drawn (line, returns, label)
+/sonarservo/wall_points        foxglove.SceneUpdate  the fix drawn (line, label; the returns too
+                                                     before format 3)
+/sonarservo/returns            foxglove.PointCloud   a fix's first returns (format 3): x, y, z,
+                                                     inlier, float32
 /sonarservo/mode|alert|command foxglove.Log          the journal, for Foxglove's Log panel
 /sonarservo/journal/<kind>     sonarservo.<kind>     mode, alert, command (with its ack),
                                                      segment, step: the records as they are
@@ -71,6 +74,7 @@ JOURNAL = f"{PREFIX}/journal"
 TICK_TOPIC = f"{PREFIX}/tick"
 FIX_TOPIC = f"{PREFIX}/fix"
 SCENE_TOPIC = f"{PREFIX}/wall_points"
+RETURNS_TOPIC = f"{PREFIX}/returns"
 TF_TOPIC = f"{PREFIX}/tf"
 RECORDER_TOPIC = f"{PREFIX}/recorder"
 
@@ -156,6 +160,20 @@ SCENE_UPDATE_SCHEMA = obj("foxglove.SceneUpdate", {
         "id": {"type": "string"}})),
     "entities": _array(_SCENE_ENTITY),
 }, desc="An update to the entities displayed in a 3D scene")
+
+#: ``/sonarservo/returns`` (format 3): a fix's first returns for the 3D panel, each point
+#: ``x``, ``y``, ``z`` (m, frame ``sonar``) and ``inlier`` (1 or 0) as float32, little endian
+POINT_CLOUD_SCHEMA = obj("foxglove.PointCloud", {
+    "timestamp": TIME, "frame_id": {"type": "string"}, "pose": _POSE,
+    "point_stride": {"type": "integer", "minimum": 0},
+    "fields": _array(obj("foxglove.PackedElementField", {
+        "name": {"type": "string"}, "offset": {"type": "integer", "minimum": 0},
+        "type": {"title": "foxglove.NumericType", "oneOf": [
+            {"title": n, "const": i} for i, n in enumerate(("UNKNOWN", "UINT8", "INT8", "UINT16", "INT16", "UINT32",
+                                                            "INT32", "FLOAT32", "FLOAT64"))]}})),
+    "data": {"type": "string", "contentEncoding": "base64"},
+}, desc="A collection of N-dimensional points, which may contain additional fields with information like "
+        "normals, intensity, etc.")
 
 FRAME_TRANSFORM_SCHEMA = obj("foxglove.FrameTransform", {
     "timestamp": TIME, "parent_frame_id": {"type": "string"}, "child_frame_id": {"type": "string"},
@@ -435,10 +453,56 @@ float64 z  # m
 """),
 }
 
+_TIME_MSG = ("builtin_interfaces/Time", """
+int32 sec
+uint32 nanosec
+""")
+
+#: ``/sonarservo/sonar/image`` of a lockstep run's recorder since format 3: ROS 2's own image
+#: message (Foxglove's Image panel, ``ros2 bag`` and ``rviz`` show it as it is), ``mono8``:
+#: ``height`` rows = range bins of ``width`` = ``step`` pixels = beams, the pixels as they are
+#: (no base64); it stands for the ``foxglove.RawImage`` JSON of format 2 (the same record read)
+IMAGE_CDR = Ros2Schema("sensor_msgs/msg/Image", _ros2("Image", "", """
+# the sonar frame's 8-bit image: rows = range bins (nearest first), columns = beams
+std_msgs/Header header  # stamp: the wall clock (log time); frame_id sonar_image
+uint32 height           # rows: range bins
+uint32 width            # columns: beams
+string encoding         # mono8
+uint8 is_bigendian
+uint32 step             # bytes a row: width
+uint8[] data            # height x step pixels, row by row
+""", ("std_msgs/Header", """
+builtin_interfaces/Time stamp
+string frame_id
+"""), _TIME_MSG).text, "foxglove.RawImage")
+
+#: ``/sonarservo/fix`` since format 3: a fix's numbers as fields (Foxglove plots them), its
+#: first returns as one float64 array and their inlier flags as one bool array, the rest of the
+#: record (the alternatives, the extent, the ends seen, the other lines, any other key) as JSON
+FIX_CDR = _ros2("Fix", "sonarservo.Fix", """
+# one wall fix (the engine's 'fix' record); SI units, NaN where the JSON record has null
+float64 t               # capture time of the frame, s
+float64 x               # sonar-to-wall distance, m
+float64 psi             # wall-relative yaw, rad
+float64 psi_deg         # psi, deg
+float64 inlier_ratio    # inliers / points
+float64 rms_m           # RMS distance of the inliers to the line, m
+float64 compute_ms      # detection time, ms
+float64 nis             # normalised innovation squared of the fix
+uint32 inliers
+bool accepted
+float64[] points        # first returns: X forward, Y starboard (m) of each in turn
+bool[] points_inlier    # one per return
+string reason           # 'ok' or why not
+string method
+string more             # the record's other fields as a JSON object (alternatives, extent, ...)
+""")
+
 #: a recording's format, in its ``recording`` metadata record: 2 since the tick, the poll and
-#: the DVL, gyro, attitude and depth samples are CDR (``ros2msg`` schemas); a file without the
+#: the DVL, gyro, attitude and depth samples are CDR (``ros2msg`` schemas), 3 since a lockstep
+#: run's sonar image (``sensor_msgs/msg/Image``) and the fixes are too; a file without the
 #: record (1) holds JSON only. Readers decode a channel by its own encoding either way
-RECORDING_FORMAT = 2
+RECORDING_FORMAT = 3
 
 
 def schema_record(schema: dict | Ros2Schema) -> tuple[str, str, bytes, str]:
@@ -455,7 +519,7 @@ def journal_schema(kind: str) -> dict:
             "description": f"the engine's '{kind}' record as it is (core.engine)"}
 
 
-__all__ = ["DEVICES", "COMPRESSED_IMAGE_SCHEMA", "CONFIG_SCHEMA", "FIX_SCHEMA", "FRAME_TRANSFORM_SCHEMA", "HEALTH_SCHEMA", "LOG_SCHEMA",
+__all__ = ["DEVICES", "COMPRESSED_IMAGE_SCHEMA", "POINT_CLOUD_SCHEMA", "CONFIG_SCHEMA", "FIX_SCHEMA", "FRAME_TRANSFORM_SCHEMA", "HEALTH_SCHEMA", "LOG_SCHEMA",
            "POLL_SCHEMA", "IMAGE_SCHEMA", "RECORDER_SCHEMA", "SAMPLE_SCHEMAS",
            "SCENE_UPDATE_SCHEMA", "STATE_SCHEMA", "TICK_SCHEMA", "generic_schema", "journal_schema", "obj", "schema_data",
-           "Ros2Schema", "TICK_CDR", "POLL_CDR", "SAMPLE_CDR", "RECORDING_FORMAT", "schema_record"]
+           "Ros2Schema", "TICK_CDR", "POLL_CDR", "SAMPLE_CDR", "IMAGE_CDR", "FIX_CDR", "RECORDING_FORMAT", "schema_record"]

@@ -73,6 +73,8 @@ from core.recording import cdr, codec
 from core.recording.base import EngineRecorder, FrameSelection
 from core.recording import schemas as S
 
+_isfinite = math.isfinite
+
 FLUSH_S = 0.5
 BATCH_S = 0.1   # the writer thread wakes this often and writes what is queued
 MAX_PENDING_FRAMES = 8
@@ -572,12 +574,9 @@ class McapRecorder(LoopPaced, FrameSelection, EngineRecorder):
             topics, schemas, ts, datas = zip(*msgs)
             cids = list(map(channels.get, topics))
             if None not in cids:
-                anchor, last, nss = self._anchor, self._last_ns, []
-                for t in ts:
-                    last = log_time_ns(anchor, t, last)
-                    nss.append(last)
+                nss = log_times_ns(self._anchor, ts, self._last_ns)
                 self._add_encoded(cids, nss, list(ts), list(datas), 0)
-                self._last_ns = last
+                self._last_ns = nss[-1]
             else:
                 self._encoded_each(msgs)
         except OSError as exc:   # the file cannot be written (a full disk): the recording stops
@@ -683,7 +682,7 @@ class McapRecorder(LoopPaced, FrameSelection, EngineRecorder):
         try:
             if not self._tf_done:
                 # the file's format (each channel declares its encoding; this says which are CDR)
-                self._w.add_metadata(name="recording", data=recording_format(self.cdr_messages))
+                self._w.add_metadata(name="recording", data=recording_format(self.cdr_messages, self.png_images))
                 t0 = self._anchor[1] if self._anchor is not None else getattr(self._engine, "t", 0.0)
                 self._msg(S.TF_TOPIC, S.FRAME_TRANSFORM_SCHEMA, t0, X.view_transform(self._log_ns(t0)))
                 self._tf_done = True
@@ -770,13 +769,18 @@ class McapRecorder(LoopPaced, FrameSelection, EngineRecorder):
             self._pending_frames -= frames_in(item)
 
 
-def recording_format(binary: bool = True) -> dict:
+#: a fix record's keys that CDR takes as arrays (``core.recording.cdr.fix_cdr``)
+_POINT_KEYS = ("points", "points_inlier")
+
+
+def recording_format(binary: bool = True, png: bool = False) -> dict:
     """The ``recording`` metadata record: the file's format (``S.RECORDING_FORMAT``; 1, and a
     file without the record: JSON messages only) and which topics' messages are CDR
     (``ros2msg`` schemas), all others JSON (``jsonschema``)."""
     if not binary:
         return {"format": "1", "cdr": ""}
-    cdr_topics = [S.TICK_TOPIC, S.POLL_TOPIC, *(f"{S.INPUT}/{S.SAMPLE_TOPICS[n]}" for n in S.SAMPLE_CDR)]
+    cdr_topics = [S.TICK_TOPIC, S.POLL_TOPIC, *(f"{S.INPUT}/{S.SAMPLE_TOPICS[n]}" for n in S.SAMPLE_CDR),
+                  S.FIX_TOPIC, *(() if png else (S.IMAGE_TOPIC,))]
     return {"format": str(S.RECORDING_FORMAT), "cdr": " ".join(cdr_topics)}
 
 
@@ -790,6 +794,25 @@ def log_time_ns(anchor: tuple, t: Any, last: int) -> int:
     except (ValueError, OverflowError, TypeError):
         return last
     return ns if ns > 0 else 0
+
+
+def log_times_ns(anchor: tuple, ts: Any, last: int) -> list:
+    """:func:`log_time_ns` of each core time of ``ts`` in turn (a message with none takes the
+    one before's, the first ``last``): where every one is finite and after the epoch (nearly
+    every batch of a ring read), in one comprehension, the same values."""
+    wall_ns, t0 = anchor
+    try:
+        if _isfinite(sum(ts)):
+            nss = [wall_ns + round((t - t0) * 1e9) for t in ts]
+            if nss and min(nss) > 0:
+                return nss
+    except (TypeError, ValueError, OverflowError):
+        pass
+    nss = []
+    for t in ts:
+        last = log_time_ns(anchor, t, last)
+        nss.append(last)
+    return nss
 
 
 def _latest(ts: list) -> float | None:
@@ -880,6 +903,9 @@ def item_messages(item: tuple, log_ns: Any, pause: Any = _nothing, want: Any = _
                         data = codec.image_png(s)  # long, without the GIL; what follows holds it
                         pause()
                         yield S.IMAGE_TOPIC, S.COMPRESSED_IMAGE_SCHEMA, s.t, codec.png_image_message(s, ns, data), ns
+                    elif binary:   # sensor_msgs/msg/Image: the pixels as they are (format 3)
+                        pause()
+                        yield S.IMAGE_TOPIC, S.IMAGE_CDR, s.t, cdr.image_cdr(codec.pixels(s), ns), ns
                     else:
                         pause()
                         yield S.IMAGE_TOPIC, S.IMAGE_SCHEMA, s.t, codec.image_message_bytes(s, ns), ns
@@ -914,7 +940,7 @@ def item_messages(item: tuple, log_ns: Any, pause: Any = _nothing, want: Any = _
                 yield S.TICK_TOPIC, S.TICK_SCHEMA, t, X.tick_bytes(t, rec), None
     elif what == "fix":
         _, fix, to_record = item
-        if want(S.FIX_TOPIC) or want(S.SCENE_TOPIC):
+        if want(S.FIX_TOPIC) or want(S.SCENE_TOPIC) or want(S.RETURNS_TOPIC):
             yield from item_messages(("rec", "fix", fix.t, to_record(fix)), log_ns, pause, want, src, line,
                                      binary=binary)
     elif what == "config":
@@ -929,7 +955,13 @@ def item_messages(item: tuple, log_ns: Any, pause: Any = _nothing, want: Any = _
         _, kind, t, payload = item
         if kind in ("header", "summary"):
             return
-        rec = {"t": jsonable(t), "kind": kind, **jsonable(payload or {})}
+        if kind == "fix" and binary and payload and "points" in payload:
+            # the points as they are (an array: CDR takes its bytes), the rest made JSON values
+            rec = {"t": jsonable(t), "kind": kind,
+                   **jsonable({k: v for k, v in payload.items() if k not in _POINT_KEYS}),
+                   **{k: payload[k] for k in _POINT_KEYS if k in payload}}
+        else:
+            rec = {"t": jsonable(t), "kind": kind, **jsonable(payload or {})}
         ns = log_ns(t)
         if kind == "tick":
             if binary:
@@ -938,10 +970,18 @@ def item_messages(item: tuple, log_ns: Any, pause: Any = _nothing, want: Any = _
             else:
                 yield S.TICK_TOPIC, S.TICK_SCHEMA, t, {k: v for k, v in rec.items() if k != "kind"}, None
         elif kind == "fix":
-            points = X.fix_points(rec)   # the points' text, once for the two
+            points = None if binary else X.fix_points(rec)   # the points' text, once for the two (JSON)
             if want(S.FIX_TOPIC):
-                yield S.FIX_TOPIC, S.FIX_SCHEMA, t, X.fix_bytes(rec, points), None
-            if want(S.SCENE_TOPIC):
+                if binary:   # sonarservo_msgs/msg/Fix: the points as one float64 array (format 3)
+                    yield S.FIX_TOPIC, S.FIX_CDR, t, cdr.fix_cdr(X.fix_message(rec), X.ENCODE), None
+                else:
+                    yield S.FIX_TOPIC, S.FIX_SCHEMA, t, X.fix_bytes(rec, points), None
+            if binary:   # format 3: the line and label; the returns a point cloud
+                if want(S.SCENE_TOPIC):
+                    yield S.SCENE_TOPIC, S.SCENE_UPDATE_SCHEMA, t, X.wall_line_scene(rec, ns), None
+                if want(S.RETURNS_TOPIC):
+                    yield S.RETURNS_TOPIC, S.POINT_CLOUD_SCHEMA, t, X.returns_cloud(rec, ns), None
+            elif want(S.SCENE_TOPIC):
                 pause()  # the scene (every return) is the longest message to build
                 yield S.SCENE_TOPIC, S.SCENE_UPDATE_SCHEMA, t, X.wall_scene_bytes(rec, ns, points), None
         else:
