@@ -295,6 +295,8 @@ def _messages(path: str) -> tuple[list, int]:
             value = message_value(schema.name, channel.message_encoding, m.data)
             if channel.topic == "/sonarservo/wall_points":   # (format 3's without them)
                 value["entities"] = [{k: v for k, v in e.items() if k != "spheres"} for e in value["entities"]]
+            if schema.name == "foxglove.Log":   # its line: its sequence number (format 3's clouds count)
+                value.pop("line", None)
             data = json.dumps(value, default=json_default).encode()
             out.append((channel.topic, json_title.get(schema.name, schema.name), m.log_time, m.publish_time,
                         data.replace(name, b"<file>")))

@@ -22,7 +22,8 @@ from mcap.reader import make_reader
 import core.recording.process as P
 import sim.stretch as stretch_mod
 from core.engine import Engine
-from core.recording import EngineRecorder
+from core.recording import EngineRecorder, cdr
+from core.recording import schemas as S
 from core.recording.stretch_tap import kinds_key, kinds_of_key
 from sim.experiments.run import run_scenario
 from sim.scenario import BUILTINS, build, load_scenario, parse_scenario
@@ -45,6 +46,10 @@ rearm_after_s = 1.0
 WALL = re.compile(rb'"timestamp":\{"sec":\d+,"nsec":\d+\}|"wall_ns":\d+|"file":"[^"]*"'
                   rb'|"line":\d+|"compute_ms":[-0-9.e+]+')
 STATUS_TOPIC = "/sonarservo/recorder"
+#: the same in a CDR message (format 3): the image's stamp (its header's sec and nanosec, after
+#: the encapsulation header), the fix's compute_ms (a float64 of its head)
+_AT = 4 + 8 * cdr.FIX_FLOATS.index("compute_ms")
+CDR_WALL = {S.IMAGE_TOPIC: (4, 12), S.FIX_TOPIC: (_AT, _AT + 8)}
 
 
 def _messages(path) -> list:
@@ -54,7 +59,11 @@ def _messages(path) -> list:
     out = []
     with open(path, "rb") as f:
         for _, channel, m in make_reader(f).iter_messages(log_time_order=False):
-            out.append((channel.topic, m.log_time, WALL.sub(b"", bytes(m.data))))
+            data = bytes(m.data)
+            if channel.topic in CDR_WALL:   # a CDR message's wall-clock bytes (format 3)
+                a, b = CDR_WALL[channel.topic]
+                data = data[:a] + data[b:]
+            out.append((channel.topic, m.log_time, WALL.sub(b"", data)))
     t0 = out[0][1]
     return [(topic, t - t0, data) for topic, t, data in out if topic != STATUS_TOPIC]
 

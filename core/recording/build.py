@@ -145,6 +145,18 @@ def _sphere(X: Any, Y: Any, inlier: bool) -> dict:
             "size": {"x": 0.04, "y": 0.04, "z": 0.04}, "color": _INLIER if inlier else _OUTLIER}
 
 
+def _xy(rec: dict) -> Any:
+    """A fix record's ``points`` as an ``(n, 2)`` float64 array (the engine's array, or a list
+    of ``[X, Y]``); none (``(0, 2)``) where there are none or they are not pairs of numbers."""
+    import numpy as np
+    pts = rec.get("points")
+    try:
+        xy = np.asarray(pts if pts is not None and len(pts) else np.zeros((0, 2)), dtype=np.float64)
+    except (TypeError, ValueError):
+        return np.zeros((0, 2))
+    return xy if xy.ndim == 2 and xy.shape[1] == 2 else np.zeros((0, 2))
+
+
 #: a return's fields in ``/sonarservo/returns`` (``foxglove.PointCloud``): float32 each (7)
 _CLOUD_FIELDS = [{"name": n, "offset": 4 * i, "type": 7} for i, n in enumerate(("x", "y", "z", "inlier"))]
 
@@ -157,17 +169,11 @@ def returns_cloud(rec: dict, ns: int) -> dict:
     import base64
 
     import numpy as np
-    pts = rec.get("points")
-    try:
-        xy = np.asarray(pts if pts is not None and len(pts) else np.zeros((0, 2)), dtype=np.float64)
-    except (TypeError, ValueError):
-        xy = np.zeros((0, 2))
-    if xy.ndim != 2 or xy.shape[1] < 2:
-        xy = np.zeros((0, 2))
+    xy = _xy(rec)
     out = np.zeros((len(xy), 4), dtype="<f4")
-    out[:, :2] = xy[:, :2]
+    out[:, :2] = xy
     out[:, 3] = _inlier_mask(rec, len(xy))
-    out = out[np.isfinite(xy[:, :2]).all(axis=1)]
+    out = out[np.isfinite(xy).all(axis=1)]
     return {"timestamp": _stamp(ns), "frame_id": FRAME, "pose": _ORIGIN, "point_stride": 16,
             "fields": _CLOUD_FIELDS, "data": base64.b64encode(out.tobytes()).decode("ascii")}
 
@@ -177,13 +183,8 @@ def wall_line_scene(rec: dict, ns: int) -> dict:
     :func:`returns_cloud`): the fitted line over the returns' extent along it, the label, the
     arrow, as :func:`wall_scene` draws them."""
     import numpy as np
-    pts = rec.get("points")
-    try:
-        xy = np.asarray(pts if pts is not None and len(pts) else np.zeros((0, 2)), dtype=np.float64)
-        xy = xy[np.isfinite(xy).all(axis=1)] if xy.ndim == 2 and xy.shape[1] == 2 else np.zeros((0, 2))
-    except (TypeError, ValueError):
-        xy = np.zeros((0, 2))
-    return _scene(rec, ns, xy, [])
+    xy = _xy(rec)
+    return _scene(rec, ns, xy[np.isfinite(xy).all(axis=1)], [])
 
 
 def wall_scene(rec: dict, ns: int) -> dict:
@@ -254,14 +255,9 @@ def fix_points(rec: dict) -> tuple[tuple, tuple, list, list] | None:
     :func:`wall_scene_bytes`); None for any other (no points, one not a pair of finite
     floats: the slow way then, the same bytes)."""
     pts = rec.get("points")
-    if pts.__class__ is _ndarray:   # the engine's own (n, 2) array (format 3's record: not made a list)
-        if pts.ndim != 2 or pts.shape[1] != 2 or not len(pts) or pts.dtype != float:
-            return None
-        xs, ys = tuple(pts[:, 0].tolist()), tuple(pts[:, 1].tolist())
-    elif pts.__class__ is not list or not pts or set(map(type, pts)) != {list} or set(map(len, pts)) != {2}:
+    if pts.__class__ is not list or not pts or set(map(type, pts)) != {list} or set(map(len, pts)) != {2}:
         return None
-    else:
-        xs, ys = zip(*pts)
+    xs, ys = zip(*pts)
     if set(map(type, xs)) != {float} or set(map(type, ys)) != {float} or not (
             all(map(_isfinite, xs)) and all(map(_isfinite, ys))):
         return None
