@@ -1,8 +1,9 @@
 """CPU time of the engine's 4 Hz link-health tick in a stretch (core.engine.stretch).
 
 Flies a scenario at fix fidelity in stretches as the lockstep driver (sim/stretch.py) runs
-them, from a Python loop over the kits' compiled calls: ``sim_tick_nb``, ``quiet_tick_nb``,
-``send_tau_nb`` a tick; at a period the simulator refuses, ``SimLink.note_stretch``, the
+them, from a Python loop over the kits' compiled calls (tests/flights.py's ``fly_through_kits``:
+the flight test_stretch_health checks against the per-tick one): ``sim_tick_nb``,
+``quiet_tick_nb``, ``send_tau_nb`` a tick; at a period the simulator refuses, ``SimLink.note_stretch``, the
 engine's ``end_stretch``, then ``advance`` + ``Engine.tick`` in Python; at a tick the engine
 breaks, ``note_stretch`` and ``Engine.finish_tick``. Each health tick (the engine's break
 ``BREAK_HEALTH``) is timed on the thread's CPU clock from the break to the end of its
@@ -23,36 +24,52 @@ only the interfaces both have):
 from __future__ import annotations
 
 import argparse
+import sys
 import time
+from pathlib import Path
 
-import numpy as np
-
+sys.path.insert(1, str(Path(__file__).resolve().parents[1] / "tests"))   # (tests/flights.py)
+from flights import fly_through_kits  # noqa: E402  (the tests' flight through the kits: one home)
 from core.engine import Engine
-from core.engine.stretch import BREAK_HEALTH
 from sim.scenario import build, load_scenario
-from sim.simulator import kit_time_nb, send_tau_nb, sim_tick_nb
-from core.engine.stretch import quiet_tick_nb
 
 _cpu = time.thread_time
-#: the loop's own code: the tick finished inside it
-_DONE = 1 << 20
+
+
+class _Span:
+    """The health ticks' CPU (the thread's clock, s) summed over the spans entered, the parts'
+    wrappers timing only inside one (``on``)."""
+
+    def __init__(self) -> None:
+        self.cpu, self.on, self._c0 = 0.0, False, 0.0
+
+    def __call__(self) -> "_Span":
+        return self
+
+    def __enter__(self) -> None:
+        self.on = True
+        self._c0 = _cpu()
+
+    def __exit__(self, *exc) -> None:
+        self.cpu += _cpu() - self._c0
+        self.on = False
 
 
 def flight(name: str, seed: int, n: int, resume: bool = False) -> dict:
-    """One flight of ``n`` ticks in stretches: the health ticks' CPU and their parts, s
-    (``resume``: a health check with nothing found goes on in its stretch)."""
+    """One flight of ``n`` ticks in stretches (tests/flights.py's ``fly_through_kits``, the
+    simulator's kits not delivering): the health ticks' CPU and their parts, s (``resume``: a
+    health check with nothing found goes on in its stretch)."""
     _, link, cfg = build(load_scenario(name), seed, "fix")
     eng = Engine(link, cfg)
     eng.command({"op": "arm"})
-    period = cfg.period_s
     parts = {"link_problem": 0.0, "end_stretch": 0.0}
-    inner = {"on": False}
+    span = _Span()
 
     def wrap(obj, attr: str):
         fn = getattr(obj, attr)
 
         def timed(*a, **k):
-            if not inner["on"]:
+            if not span.on:
                 return fn(*a, **k)
             c0 = _cpu()
             try:
@@ -65,93 +82,13 @@ def flight(name: str, seed: int, n: int, resume: bool = False) -> dict:
     wrap(eng, "end_stretch")
     wrap(link.sim, "_capture")   # (a capture owed in the stretch, rendered at its end: not
     parts["capture"] = 0.0       # the health check's; taken out of its figure)
-    rows = np.zeros((64, 8))
-    tau, rec = np.zeros(4), np.zeros(9)
-    health = 0.0
-    n_health = n_quiet = 0
-    k = 0
     c_flight = _cpu()
-    while k < n:
-        bound = min(n - k, int(link.stretch_bound(period)))
-        ek = eng.stretch_kit() if bound >= 1 else None
-        sk = link.stretch_kit(period, bound) if ek is not None else None
-        if sk is None:
-            if ek is not None:
-                eng.end_stretch()
-            link.advance(period)
-            eng.tick()
-            k += 1
-            continue
-        code = m = 0
-        j = 0
-        while j < bound:
-            m = sim_tick_nb(sk, rows)
-            if m < 0:
-                code = m
-                break
-            t = kit_time_nb(sk)
-            c = quiet_tick_nb(ek, rows, m, t, tau, rec)
-            if c == BREAK_HEALTH and resume:
-                inner["on"] = True
-                c0 = _cpu()
-                link.note_stretch(sk)
-                sk = None
-                if eng.stretch_health(rows, m):
-                    c = quiet_tick_nb(ek, rows, m, t, tau, rec)
-                    left = bound - j - 1
-                    if not c and left >= 1:
-                        sk = link.stretch_kit(period, left)
-                        if sk is not None:
-                            send_tau_nb(sk, tau)
-                            health += _cpu() - c0
-                            inner["on"] = False
-                            n_health += 1
-                            n_quiet -= 1   # (counted in j below, not a quiet tick)
-                            j += 1
-                            continue
-                    if c:
-                        eng.finish_tick(c, rows, m)
-                    else:
-                        eng.end_stretch()
-                        link.send_tau(eng.tau)
-                health += _cpu() - c0
-                inner["on"] = False
-                n_health += 1
-                n_quiet -= 1   # (counted in j below, not a quiet tick)
-                j += 1
-                code = _DONE
-                break
-            if c:
-                code = c
-                break
-            send_tau_nb(sk, tau)
-            j += 1
-        n_quiet += j
-        k += j
-        if code == _DONE:
-            continue
-        if code == BREAK_HEALTH:
-            inner["on"] = True
-            c0 = _cpu()
-            link.note_stretch(sk)
-            eng.finish_tick(code, rows, m)
-            health += _cpu() - c0
-            inner["on"] = False
-            n_health += 1
-            k += 1
-            continue
-        link.note_stretch(sk)
-        if code > 0:
-            eng.finish_tick(code, rows, m)
-            k += 1
-            continue
-        eng.end_stretch()
-        if code < 0:
-            link.advance(period)
-            eng.tick()
-            k += 1
+    out = fly_through_kits(eng, link, n, "resume" if resume else "finish", deliver=False,
+                           span=span)
     c_flight = _cpu() - c_flight
-    return {"flight": c_flight, "health": health, "n_health": n_health, "n_quiet": n_quiet, **parts}
+    counts = out["counts"]
+    return {"flight": c_flight, "health": span.cpu, "n_health": counts["health"],
+            "n_quiet": counts["quiet"], **parts}
 
 
 def check_cpu(name: str, seed: int, calls: int = 2000, repeats: int = 5) -> dict:

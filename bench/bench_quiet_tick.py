@@ -100,71 +100,21 @@ def python_flight(name: str, seed: int, n: int, through: bool = False):
     return cpu, taus, rows, np.array(ms, np.int64), np.array(ts), ok, dets
 
 
-def stretch_flight(name: str, seed: int, n: int, rows, ms, ts, ok, dets=None):
-    """In stretches: the compiled loop's, the Python per stretch and finish_tick's CPU s, the
-    ticks quiet and broken, each tick's thrust (``dets``: through the deliveries,
-    :func:`through_flight`)."""
-    if dets is not None:
-        return through_flight(name, seed, n, rows, ms, ts, ok, dets)
-    link, polled, eng, period = _engine(name, seed)
-    taus, recs = np.zeros((n, 4)), np.zeros((n, 9))
-    c_loop = c_py = c_finish = c_tick = 0.0
-    n_quiet = n_broken = 0
-    k = 0
-    while k < n:
-        c0 = _cpu()
-        kit = eng.stretch_kit() if ok[k] else None
-        c_py += _cpu() - c0
-        bound = n
-        j = 0
-        while j < bound and k + j < n and ok[k + j]:
-            j += 1
-        if kit is None or j == 0:
-            link.advance(period)
-            polled.__dict__["pending"] = link.poll()
-            c0 = _cpu()
-            eng.tick()
-            c_tick += _cpu() - c0
-            taus[k] = eng.tau
-            k += 1
-            continue
-        c0 = _cpu()
-        done, code = run_stretch(kit, rows[k:k + j], ms[k:k + j], ts[k:k + j], taus[k:k + j],
-                                 recs[k:k + j])
-        c_loop += _cpu() - c0
-        for i in range(done):   # the simulator's side of the quiet ticks (not timed)
-            link.advance(period)
-            link.poll()
-            link.send_tau(taus[k + i].copy())
-        n_quiet += done
-        if code:
-            link.advance(period)
-            link.poll()
-            c0 = _cpu()
-            eng.finish_tick(code, rows[k + done], ms[k + done])
-            c_finish += _cpu() - c0
-            taus[k + done] = eng.tau
-            n_broken += 1
-            k += done + 1
-        else:
-            c0 = _cpu()
-            eng.end_stretch()
-            c_py += _cpu() - c0
-            k += done
-    return c_loop, c_py, c_finish, c_tick, n_quiet, n_broken, taus, recs
-
-
-#: through_flight's CPU s of each stretch_fix and stretch_health call (the last flight's)
+#: stretch_flight's CPU s of each stretch_fix and stretch_health call (the last flight's
+#: through the deliveries)
 FIXES: list = []
 CHECKS: list = []
 
 
-def through_flight(name: str, seed: int, n: int, rows, ms, ts, ok, dets):
-    """:func:`stretch_flight` through the deliveries and health checks: at ``BREAK_FIX``
-    ``Engine.stretch_fix`` and, quiet, the tick ended compiled and the stretch gone on with
-    its kit; at ``BREAK_HEALTH`` ``Engine.stretch_health`` and on compiled; their Python's
-    CPU counted with the stretch's (``c_py``); a tick they finish in Python with
-    finish_tick's."""
+def stretch_flight(name: str, seed: int, n: int, rows, ms, ts, ok, dets=None):
+    """In stretches: the compiled loop's, the Python per stretch and finish_tick's CPU s, the
+    ticks quiet and broken, each tick's thrust. ``dets`` (:func:`python_flight`'s with
+    ``through``): the stretch goes on through the deliveries and health checks (at
+    ``BREAK_FIX`` ``Engine.stretch_fix`` and, quiet, the tick ended compiled and the stretch
+    gone on with its kit; at ``BREAK_HEALTH`` ``Engine.stretch_health`` and on compiled;
+    their Python's CPU counted with the stretch's, ``c_py``); else (None) every tick that
+    breaks is finished by ``finish_tick`` and the stretch ends there."""
+    through = dets is not None
     link, polled, eng, period = _engine(name, seed)
     taus, recs = np.zeros((n, 4)), np.zeros((n, 9))
     c_loop = c_py = c_finish = c_tick = 0.0
@@ -204,9 +154,9 @@ def through_flight(name: str, seed: int, n: int, rows, ms, ts, ok, dets):
             link.advance(period)   # (the link's health and arm as the tick reads them)
             link.poll()
             c0 = _cpu()
-            r, m, det = rows[i], ms[i], dets[i]
+            r, m, det = rows[i], ms[i], dets[i] if through else None
             went_on = False
-            if code == BREAK_HEALTH:
+            if through and code == BREAK_HEALTH:
                 c1 = _cpu()
                 healthy = eng.stretch_health(r, m, det)
                 CHECKS.append(_cpu() - c1)
@@ -215,7 +165,7 @@ def through_flight(name: str, seed: int, n: int, rows, ms, ts, ok, dets):
                     went_on = True
                 else:
                     code = -1
-            if code == BREAK_FIX:
+            if through and code == BREAK_FIX:
                 c1 = _cpu()
                 went_on = eng.stretch_fix(det, r, m)
                 FIXES.append(_cpu() - c1)

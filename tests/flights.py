@@ -7,11 +7,22 @@ import ...``: pytest puts ``tests/`` on ``sys.path``, a bench script puts it the
 - :func:`session_recording_begun_mid_step`: the core's session (test_engine_state's ``Session``)
   recording from the middle of a step test, after setpoints and a gain were set;
 - :func:`selected_values`: the values of a parameter among the tests pytest is to run (a module
-  fixture flies only the seeds of the tests selected: those marked slow left out).
+  fixture flies only the seeds of the tests selected: those marked slow left out);
+- :func:`fly_through_kits`: a flight in stretches from a Python loop over both kits' compiled
+  calls (the simulator's and the engine's), as the stretch's driver (sim/stretch.py) runs them,
+  its events (the health check, a delivered fix) taken one of three ways; or per tick, the
+  reference flight;
+- :func:`go_on_or_finish`: the engine's side of a tick its kit broke: gone on through the health
+  check and the delivered fix (``Engine.stretch_health``, ``Engine.stretch_fix``), or finished
+  in Python (``Engine.finish_tick``).
 """
 from __future__ import annotations
 
-from typing import Any
+import contextlib
+from collections import Counter
+from typing import Any, Callable
+
+import numpy as np
 
 
 class Polled:
@@ -72,3 +83,237 @@ def selected_values(request, test: str, param: str) -> tuple:
             if v not in seen:
                 seen.append(v)
     return tuple(seen)
+
+
+def go_on_or_finish(eng, ek, code: int, rows: np.ndarray, m: int, t: float, tau: np.ndarray,
+                    rec: np.ndarray, det, counts: Counter) -> bool:
+    """The engine's side of a tick its kit ``ek`` broke with ``code``, as the stretch's driver
+    takes it (sim/stretch.py's ``_event_tick``): at the health check (``BREAK_HEALTH``)
+    ``Engine.stretch_health``, at a delivered detection (``BREAK_FIX``) ``Engine.stretch_fix``,
+    each that is quiet followed by the quiet tick again on the same rows and time (a health
+    check's tick that delivered goes on to its fix); a tick that breaks at another stage (at
+    once or after them) finished by ``Engine.finish_tick``.
+
+    Parameters
+    ----------
+    eng : Engine
+        The engine whose kit ``ek`` is (``Engine.stretch_kit``).
+    ek : tuple
+        The engine's kit; ``rows[:m]`` the tick's sample rows and ``t`` its time (s), as the
+        quiet tick that broke was given them.
+    code : int
+        The quiet tick's code (``quiet_tick_nb``), not ``QUIET``.
+    tau, rec : ndarray, shapes (4,), (9,)
+        The quiet tick's outputs: the command and the record of a tick that goes on.
+    det : SonarDetection or sequence of them or None
+        The detection(s) the tick delivered, for ``stretch_fix`` and ``finish_tick``.
+    counts : Counter
+        Counted in: "health resumed" and "health problem" (the check quiet or not), "fix
+        quiet" and "fix in python", ``f"break {code}"`` (a tick finished at a later stage).
+
+    Returns
+    -------
+    bool
+        True: the tick ended compiled, its command in ``tau`` (to send), the kit kept. False:
+        the tick finished in Python, its command ``eng.tau`` sent through the engine's link,
+        the kit dropped.
+    """
+    from core.engine.stretch import BREAK_FIX, BREAK_HEALTH, QUIET, quiet_tick_nb
+    if code == BREAK_HEALTH:
+        if not eng.stretch_health(rows, m, det):
+            counts["health problem"] += 1
+            return False
+        counts["health resumed"] += 1
+        code = quiet_tick_nb(ek, rows, m, t, tau, rec)
+    if code == BREAK_FIX:
+        if not eng.stretch_fix(det, rows, m):
+            counts["fix in python"] += 1
+            return False
+        counts["fix quiet"] += 1
+        code = quiet_tick_nb(ek, rows, m, t, tau, rec)
+        assert code == QUIET   # (stretch_fix's promise: the tick's end, compiled)
+    if code:
+        counts[f"break {code}"] += 1
+        eng.finish_tick(code, rows, m, det)
+        return False
+    return True
+
+
+#: :func:`fly_through_kits`' ways of taking a tick the engine's kit broke at an event
+EVENTS = ("finish", "resume", "through")
+
+
+def fly_through_kits(eng, link, n: int, events: str = "finish", *, deliver: bool = True,
+                     most: int | None = None, on_python: Callable[[int], Any] | None = None,
+                     span: Callable[[], Any] | None = None) -> dict:
+    """Fly ``n`` ticks in stretches from a Python loop over both kits' compiled calls, as the
+    stretch's driver (sim/stretch.py) runs them, or per tick.
+
+    A stretch starts where the simulator allows one (``SimLink.stretch_bound``) and both kits
+    are given (``Engine.stretch_kit``, ``SimLink.stretch_kit``); a tick of it is the
+    simulator's period (``sim_tick_nb``: the rows; a detection the kit delivered told to the
+    engine's kit, ``fix_due_nb``, and made, ``Simulator.stretch_detection``), the engine's
+    quiet tick on its rows (``quiet_tick_nb``) and its command into the simulator's kit
+    (``send_tau_nb``, asserted taken). Without a stretch a tick is ``SimLink.advance`` and
+    ``Engine.tick``; at a period the simulator refuses, ``SimLink.note_stretch`` and
+    ``Engine.end_stretch`` first; at the stretch's end, those two; at a tick the engine's kit
+    breaks, ``note_stretch`` and ``Engine.finish_tick``, but for the events ``events``
+    takes otherwise. The engine's stretch is ended at the flight's end.
+
+    Parameters
+    ----------
+    eng : Engine
+        Armed, on ``link`` or a wrapper of it (the engine's reads go through it).
+    link : SimLink
+        The simulated link, stepped by the flight.
+    n : int
+        Ticks to fly, of ``eng.config.period_s``.
+    events : {"finish", "resume", "through"}
+        How a tick broken at an event is taken. "finish": as any break (``finish_tick``).
+        "resume": the health check (``BREAK_HEALTH``) with the simulator's kit ended there
+        (``note_stretch``), then ``Engine.stretch_health`` and the quiet tick again, its
+        command into a new simulator kit for the rest of the stretch (a delivered fix
+        finished by ``finish_tick``). "through": every break, the simulator's kit kept, its
+        log counted first (``SimLink.count_now``), by :func:`go_on_or_finish` (the health
+        check and the fix gone on through, as the driver's ``_event_tick``).
+    deliver : bool
+        The simulator's kits deliver the fix-level sonar's detections (else a period that
+        delivers one is refused, flown per tick).
+    most : int, optional
+        The ticks a stretch may run at most (default: no cap but the simulator's); 0: no
+        stretch, every tick ``Engine.tick`` (the per-tick reference flight).
+    on_python : callable, optional
+        Called with a tick's index after each tick whose command is the engine's own
+        (``Engine.tick``, or the tick finished or its stretch ended in Python): where its mode
+        can change.
+    span : callable, optional
+        A context manager's factory, entered from a health check's break to its tick's
+        command sent (a bench times the check with it).
+
+    Returns
+    -------
+    dict
+        ``taus``, ndarray (n, 4): every tick's command. ``counts``, Counter: "stretches"
+        (simulator kits made), "quiet" (ticks ended compiled and sent from the loop's own
+        send), "health" (health-check breaks), "break" (ticks finished by ``finish_tick``
+        after their stretch ended: "finish" and "resume"), "resumed" ("resume": a check gone
+        on in a new kit) and :func:`go_on_or_finish`'s. ``checks``, list: the times (s) of
+        the health checks ``stretch_health`` ran ("resume", "through").
+    """
+    from core.engine.stretch import BREAK_HEALTH, fix_due_nb, quiet_tick_nb
+    from sim.simulator import kit_detection_nb, kit_time_nb, send_tau_nb, sim_tick_nb
+    if events not in EVENTS:
+        raise ValueError(f"events: {events!r} is not one of {EVENTS}")
+    span = span or contextlib.nullcontext
+    period = eng.config.period_s
+    cap = n if most is None else int(most)
+    sim = link.sim
+    taus = np.full((n, 4), np.nan)
+    counts: Counter = Counter()
+    checks: list[float] = []
+    rows, tau, rec = np.zeros((64, 8)), np.zeros(4), np.zeros(9)
+
+    def python(k: int) -> None:      # the tick's command the engine's own
+        taus[k] = eng.tau
+        if on_python is not None:
+            on_python(k)
+
+    def python_tick(k: int) -> None:
+        link.advance(period)
+        eng.tick()
+        python(k)
+
+    k = 0
+    while k < n:
+        bound = min(n - k, cap, int(link.stretch_bound(period, deliver))) if cap else 0
+        ek = eng.stretch_kit() if bound >= 1 else None
+        sk = link.stretch_kit(period, bound, deliver) if ek is not None else None
+        if sk is None:
+            python_tick(k)
+            k += 1
+            continue
+        counts["stretches"] += 1
+        code = m = j = quiet = 0
+        det = None
+        done = False      # the stretch's last tick (k + j - 1) done inside the loop
+        while j < bound:
+            m = sim_tick_nb(sk, rows)
+            if m < 0:
+                code = m
+                break
+            det = None    # (a detection the kit delivered: the engine's kit told, its object)
+            if deliver and kit_detection_nb(sk).shape[0]:
+                det = sim.stretch_detection(sk)
+                fix_due_nb(ek)
+            t = kit_time_nb(sk)
+            c = quiet_tick_nb(ek, rows, m, t, tau, rec)
+            if c == BREAK_HEALTH and events == "resume":
+                with span():
+                    counts["health"] += 1
+                    link.note_stretch(sk)
+                    sk = None
+                    checks.append(t)
+                    if eng.stretch_health(rows, m, det):
+                        c = quiet_tick_nb(ek, rows, m, t, tau, rec)   # on compiled
+                        left = bound - j - 1
+                        if not c and left >= 1:
+                            sk = link.stretch_kit(period, left, deliver)
+                        if sk is not None:
+                            counts["resumed"] += 1
+                            assert send_tau_nb(sk, tau) == 0
+                            taus[k + j] = tau
+                            j += 1
+                            continue
+                        if c:   # (a later stage, or the tick's fix: finished in Python)
+                            eng.finish_tick(c, rows, m, det)
+                        else:   # (no kit for the rest: the command through the link)
+                            eng.end_stretch()
+                            link.send_tau(eng.tau)
+                    else:       # (a link problem: the tick finished in Python)
+                        counts["health problem"] += 1
+                    python(k + j)
+                    j, done = j + 1, True
+                    break
+            elif c and events == "through":
+                with span() if c == BREAK_HEALTH else contextlib.nullcontext():
+                    if c == BREAK_HEALTH:
+                        counts["health"] += 1
+                        checks.append(t)
+                    link.count_now(sk)
+                    if not go_on_or_finish(eng, ek, c, rows, m, t, tau, rec, det, counts):
+                        link.note_stretch(sk)
+                        python(k + j)
+                        j, done = j + 1, True
+                        break
+            elif c:
+                code = c
+                break
+            assert send_tau_nb(sk, tau) == 0
+            taus[k + j] = tau
+            quiet += 1
+            j += 1
+        counts["quiet"] += quiet
+        k += j
+        if done:
+            continue
+        if code == BREAK_HEALTH:   # ("finish": the check's tick in Python)
+            counts["health"] += 1
+            with span():
+                link.note_stretch(sk)
+                eng.finish_tick(code, rows, m, det)
+            python(k)
+            k += 1
+            continue
+        link.note_stretch(sk)
+        if code > 0:
+            counts["break"] += 1
+            eng.finish_tick(code, rows, m, det)
+            python(k)
+            k += 1
+            continue
+        eng.end_stretch()
+        if code < 0:
+            python_tick(k)
+            k += 1
+    eng.end_stretch()
+    return {"taus": taus, "counts": counts, "checks": checks}

@@ -25,13 +25,13 @@ import numpy as np
 
 from core.engine import Engine
 from core.engine.state import snapshot
-from core.engine.stretch import BREAK_FIX, BREAK_HEALTH, QUIET, fix_due_nb, quiet_tick_nb
+from core.engine.stretch import fix_due_nb, quiet_tick_nb
 from core.sample_rows import KIND_SONAR, rows_of_samples
 from core.fusion import _HEAD, _N
 from core.messages import SonarDetection
 from sim.faults import parse_faults
 from sim.scenario import build, load_scenario
-from flights import untimed as _untimed
+from flights import go_on_or_finish, untimed as _untimed
 
 
 def _python_tick(eng: Engine, t: float, samples, c0: float) -> None:
@@ -67,21 +67,7 @@ def _kit_tick(eng: Engine, link, rows: np.ndarray, counts: Counter, mark: str) -
         fix_due_nb(kit, len(dets))
     tau, rec = np.zeros(4), np.zeros(9)
     code = quiet_tick_nb(kit, rows, m, t, tau, rec)
-    if code == BREAK_HEALTH:
-        if not eng.stretch_health(rows, m, dets or None):
-            counts["health problem"] += 1
-            return eng.tau
-        code = quiet_tick_nb(kit, rows, m, t, tau, rec)
-    if code == BREAK_FIX:
-        if not eng.stretch_fix(dets, rows, m):
-            counts["fix in python"] += 1
-            return eng.tau
-        counts["fix quiet"] += 1
-        code = quiet_tick_nb(kit, rows, m, t, tau, rec)
-        assert code == QUIET   # (the tick's end, compiled)
-    if code:
-        counts[f"break {code}"] += 1
-        eng.finish_tick(code, rows, m, dets or None)
+    if code and not go_on_or_finish(eng, kit, code, rows, m, t, tau, rec, dets or None, counts):
         return eng.tau
     link.send_tau(tau)
     counts["quiet"] += 1

@@ -22,17 +22,12 @@ from collections import Counter
 import numpy as np
 import pytest
 
-from flights import untimed as _untimed
+from flights import fly_through_kits, untimed as _untimed
 from core.engine import Engine
 from core.engine.state import snapshot
-from core.engine.stretch import BREAK_HEALTH, fix_due_nb, quiet_tick_nb
 from sim.faults import parse_faults
 from sim.link import SimLink
 from sim.scenario import build, load_scenario
-from sim.simulator import kit_detection_nb, kit_time_nb, send_tau_nb, sim_tick_nb
-
-#: the stretch loop's own code: the tick finished inside it (no break to hand on)
-_DONE = 1 << 20
 
 
 class Hidden:
@@ -50,112 +45,26 @@ def fly(faults: list, seconds: float, how: str, scenario: str = "paper-calm",
         stale_s: dict | None = None):
     """Fly ``scenario`` with ``faults`` for ``seconds``, ``how`` = "tick" (the reference),
     "finish" or "resume" (stretches, the health check finished by ``finish_tick`` or by
-    ``stretch_health`` going on; ``stale_s``: the link's stale timeouts changed). Returns
-    the flight's figures and counts."""
+    ``stretch_health`` going on: :func:`flights.fly_through_kits`' ``events``; ``stale_s``:
+    the link's stale timeouts changed). Returns the flight's figures and counts."""
     sc = dataclasses.replace(load_scenario(scenario), faults=parse_faults(faults, seconds))
     _, link, cfg = build(sc, 3, "fix")
     link.stale_s.update(stale_s or {})
     eng = Engine(Hidden(link) if how == "tick" else link, cfg)
     assert eng.command({"op": "arm"})["ok"]
-    period = cfg.period_s
-    n = int(round(seconds / period))
-    taus = np.full((n, 4), np.nan)
     modes: list = []
-    counts = Counter()
-    checks: list[float] = []   # the health checks stretch_health ran (their ticks' times)
-    rows, tau, rec = np.zeros((64, 8)), np.zeros(4), np.zeros(9)
 
     def seen(k: int) -> None:
         now = (eng.mode, eng.mode_reason)
         if not modes or modes[-1][1:] != now:
             modes.append((k, *now))
 
-    def python_tick(k: int) -> None:
-        link.advance(period)
-        eng.tick()
-        taus[k] = eng.tau
-        seen(k)
-
-    k = 0
-    while k < n:
-        if how == "tick":
-            python_tick(k)
-            k += 1
-            continue
-        bound = min(n - k, int(link.stretch_bound(period, deliver=True)))
-        ek = eng.stretch_kit() if bound >= 1 else None
-        sk = link.stretch_kit(period, bound, deliver=True) if ek is not None else None
-        if sk is None:
-            python_tick(k)
-            k += 1
-            continue
-        code = m = j = 0
-        det = None
-        while j < bound:
-            m = sim_tick_nb(sk, rows)
-            if m < 0:
-                code = m
-                break
-            det = None     # (a detection the kit delivered: the engine's kit told, its object)
-            if kit_detection_nb(sk).shape[0]:
-                det = link.sim.stretch_detection(sk)
-                fix_due_nb(ek)
-            t = kit_time_nb(sk)
-            c = quiet_tick_nb(ek, rows, m, t, tau, rec)
-            if c == BREAK_HEALTH and how == "resume":
-                counts["health"] += 1
-                link.note_stretch(sk)
-                sk = None
-                checks.append(t)
-                if not eng.stretch_health(rows, m, det):   # a link problem: finished in Python
-                    counts["problem"] += 1
-                    taus[k + j] = eng.tau
-                    seen(k + j)
-                    j, code = j + 1, _DONE
-                    break
-                c = quiet_tick_nb(ek, rows, m, t, tau, rec)   # the tick goes on compiled
-                if c:   # (a later stage, or the tick's fix: finished in Python)
-                    eng.finish_tick(c, rows, m, det)
-                    taus[k + j] = eng.tau
-                    seen(k + j)
-                    j, code = j + 1, _DONE
-                    break
-                left = bound - j - 1
-                sk = link.stretch_kit(period, left, deliver=True) if left >= 1 else None
-                if sk is None:   # the command through the link's Python
-                    eng.end_stretch()
-                    link.send_tau(eng.tau)
-                    taus[k + j] = eng.tau
-                    j, code = j + 1, _DONE
-                    break
-                counts["resumed"] += 1
-            elif c:
-                code = c
-                break
-            send_tau_nb(sk, tau)
-            taus[k + j] = tau
-            j += 1
-        counts["quiet"] += j
-        k += j
-        if code == _DONE:
-            continue
-        link.note_stretch(sk)
-        if code > 0:
-            counts["health" if code == BREAK_HEALTH else "break"] += 1
-            eng.finish_tick(code, rows, m, det)
-            taus[k] = eng.tau
-            seen(k)
-            k += 1
-            continue
-        eng.end_stretch()
-        if code < 0:
-            python_tick(k)
-            k += 1
-    eng.end_stretch()
+    out = fly_through_kits(eng, link, int(round(seconds / cfg.period_s)),
+                           "finish" if how == "tick" else how, most=0 if how == "tick" else None,
+                           on_python=seen)
     state = {p: _untimed(v) for p, v in snapshot(eng).parts.items()}
-    return {"taus": taus, "modes": modes, "alerts": list(eng.alerts), "state": state,
-            "health": link.health(), "counts": counts,
-            "checks": checks}
+    return {"taus": out["taus"], "modes": modes, "alerts": list(eng.alerts), "state": state,
+            "health": link.health(), "counts": out["counts"], "checks": out["checks"]}
 
 
 def assert_same_three_ways(faults: list, seconds: float, scenario: str = "paper-calm",

@@ -25,7 +25,7 @@ from sim.simulator import (_K_DET_I, SIM_SONAR, SK_CTL, kit_time_nb, send_tau_nb
                            sim_tick_nb, sonar_pose_nb)
 from sim.sonar.fixlevel import DET_SIZE, _beam_products_nb, capture_nb, detection_of
 from sim.world import Wall, World
-from flights import untimed as _untimed
+from flights import fly_through_kits, untimed as _untimed
 
 
 def test_the_fans_products_with_the_walls_are_numpys_matmul_to_the_bit():
@@ -222,86 +222,19 @@ def test_a_fix_flight_through_the_kit_is_the_per_tick_flight(scenario, faults):
 
 def _fly_both(scenario: str, faults: list, seconds: float) -> dict:
     """``scenario`` flown with both kits from a Python loop, as the stretch's driver runs
-    them: the simulator's kit delivering (``deliver=True``), the engine's quiet tick told
+    them (:func:`flights.fly_through_kits`, its events "through", stretches of 500 ticks at
+    most): the simulator's kit delivering (``deliver=True``), the engine's quiet tick told
     of a delivery (``fix_due_nb``) and breaking at it (``BREAK_FIX``: ``Engine.stretch_fix``
     on the kit's detection, the link brought up to date first, ``count_now``: the fix may
     finish the tick in Python and send through the link) and at the health check
     (``stretch_health`` after ``count_now``), both kits kept when the outcome is quiet."""
-    from core.engine.stretch import BREAK_FIX, BREAK_HEALTH, fix_due_nb, quiet_tick_nb
-    from sim.simulator import kit_detection_nb
     sc = dataclasses.replace(load_scenario(scenario), faults=parse_faults(faults, seconds))
-    sim, link, cfg = build(sc, 3, "fix")
+    _, link, cfg = build(sc, 3, "fix")
     eng = Engine(link, cfg)
     assert eng.command({"op": "arm"})["ok"]
-    period = cfg.period_s
-    n = int(round(seconds / period))
-    taus = np.full((n, 4), np.nan)
-    rows, tau, rec = np.zeros((64, 8)), np.zeros(4), np.zeros(9)
-    counts = {"stretches": 0, "fix quiet": 0, "health resumed": 0}
-
-    def python_tick(k: int) -> None:
-        link.advance(period)
-        eng.tick()
-        taus[k] = eng.tau
-
-    k = 0
-    while k < n:
-        bound = min(n - k, 500, int(link.stretch_bound(period, True)))
-        ek = eng.stretch_kit() if bound >= 1 else None
-        sk = link.stretch_kit(period, bound, deliver=True) if ek is not None else None
-        if sk is None:
-            python_tick(k)
-            k += 1
-            continue
-        counts["stretches"] += 1
-        j = code = 0
-        python = False
-        while j < bound:
-            m = sim_tick_nb(sk, rows)
-            if m < 0:
-                code = m
-                break
-            dets = None
-            if kit_detection_nb(sk).shape[0]:
-                fix_due_nb(ek, 1)
-                dets = [sim.stretch_detection(sk)]
-            t = kit_time_nb(sk)
-            c = quiet_tick_nb(ek, rows, m, t, tau, rec)
-            if c == BREAK_HEALTH:
-                link.count_now(sk)
-                if not eng.stretch_health(rows, m, dets):
-                    python = True
-                    break
-                counts["health resumed"] += 1
-                c = quiet_tick_nb(ek, rows, m, t, tau, rec)
-            if c == BREAK_FIX:
-                link.count_now(sk)
-                if not eng.stretch_fix(dets, rows, m):
-                    python = True
-                    break
-                counts["fix quiet"] += 1
-                c = quiet_tick_nb(ek, rows, m, t, tau, rec)
-            if c:
-                link.count_now(sk)
-                eng.finish_tick(c, rows, m, dets)
-                python = True
-                break
-            assert send_tau_nb(sk, tau) == 0
-            taus[k + j] = tau
-            j += 1
-        link.note_stretch(sk)
-        if python:                            # (the tick finished in Python, sent)
-            taus[k + j] = eng.tau
-            k += j + 1
-            continue
-        eng.end_stretch()
-        k += j
-        if code < 0 and k < n:
-            python_tick(k)
-            k += 1
-    eng.end_stretch()
-    return {"taus": taus, "alerts": list(eng.alerts), "mode": (eng.mode, eng.mode_reason),
-            "health": link.health(), "counts": counts,
+    out = fly_through_kits(eng, link, int(round(seconds / cfg.period_s)), "through", most=500)
+    return {"taus": out["taus"], "alerts": list(eng.alerts), "mode": (eng.mode, eng.mode_reason),
+            "health": link.health(), "counts": out["counts"],
             "state": {p: _untimed(v) for p, v in snapshot(eng).parts.items()}}
 
 
