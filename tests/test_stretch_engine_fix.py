@@ -120,6 +120,9 @@ def assert_same(ref: dict, got: dict) -> None:
     assert np.array_equal(got["st"], ref["st"], equal_nan=True)
     assert np.array_equal(got["ring"], ref["ring"], equal_nan=True)
     assert got["fixes"] == ref["fixes"]
+    # (flown through the kit: a stretch switched off, SONARSERVO_STRETCH=0, would give no kit
+    # and make the comparisons above vacuous)
+    assert got["kits"] >= 1 and got["counts"]["quiet"] > 0, got["counts"]
 
 
 def test_calm_fixes_go_on_compiled_with_the_kit_kept_and_the_per_tick_results():

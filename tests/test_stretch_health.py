@@ -80,6 +80,9 @@ def assert_same_three_ways(faults: list, seconds: float, scenario: str = "paper-
         for part in ref["state"]:
             assert got["state"][part] == ref["state"][part], f"{how}: state part {part} differs"
         assert got["health"] == ref["health"], how
+        # (flown in stretches through their health checks, not per tick as the reference: a
+        # stretch switched off, SONARSERVO_STRETCH=0, would make the comparisons above vacuous)
+        assert got["counts"]["quiet"] > 0 and got["counts"]["health"] > 0, (how, got["counts"])
     return ref, out
 
 
