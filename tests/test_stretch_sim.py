@@ -233,7 +233,10 @@ def test_the_compiled_wave_head_is_the_numpy_rule_bit_for_bit():
     """The depth port's wave head compiled (sim.waves.wave_pressure_head_nb) is the numpy
     expression it replaced (written here as the reference: the element-wise terms, np.sum)
     at 3000 random points and times of a regular wave, a reflected sea and a JONSWAP sea;
-    numpy_sum_nb is np.sum for 1-1000 items."""
+    numpy_sum_nb is np.sum for 1-1000 items. The terms' exp and cos are the C library's, one
+    element at a time, as numpy's ufuncs give them on its baseline code path: on a processor
+    with AVX-512 (numpy's X86_V4 dispatch) numpy's own vectorised ``np.exp`` differs from it
+    in the last bit for some 5 % of arguments, which the kernel's ``math.exp`` does not follow."""
     rng = np.random.default_rng(11)
     for fld in (RegularWave(0.15, 1.5, 30.0), ReflectedSea(RegularWave(0.2, 1.8, 10.0), Wall(), 0.9),
                 medium_jonswap(seed=3)):
@@ -243,8 +246,9 @@ def test_the_compiled_wave_head_is_the_numpy_rule_bit_for_bit():
             z = rng.uniform(-0.5, 4.0)
             zz, h = max(z, 0.0), float(c.depth_m)
             chi = c.k * (x * np.cos(c.beta) + y * np.sin(c.beta)) + c.phase - c.omega * t
-            f = (np.exp(-c.k * zz) + np.exp(-c.k * (2.0 * h - zz))) / (1.0 + np.exp(-2.0 * c.k * h))
-            want = float(np.sum(c.amp * f * np.cos(chi)))
+            f = np.array([(math.exp(-k * zz) + math.exp(-k * (2.0 * h - zz)))
+                          / (1.0 + math.exp(-2.0 * k * h)) for k in c.k.tolist()])
+            want = float(np.sum(c.amp * f * np.array([math.cos(v) for v in chi.tolist()])))
             assert wave_pressure_head_nb(t, x, y, z, c.table(), h) == want
     for n in (1, 7, 8, 9, 127, 128, 129, 300, 1000):
         for _ in range(20):
