@@ -343,9 +343,13 @@ def test_truncation_at_every_byte_keeps_every_whole_record_and_names_the_cut(cal
             assert [(d.line, d.offset, d.cut, d.kept) for d in damage] == [(cut[0], cut[1], True, n)], c
 
 
+@pytest.mark.slow
 def test_truncation_inside_every_line_of_a_5_s_recording(calm5, tmp_path):
     """The whole real recording (265 lines) cut in the middle of each line and just before
-    each newline: the records before the cut survive; a mid-line cut is one Damage."""
+    each newline: the records before the cut survive; a mid-line cut is one Damage. Slow (530
+    reads of up to the whole file, 10-50 s on a shared machine): its short sibling is
+    test_truncation_at_every_byte_keeps_every_whole_record_and_names_the_cut (every byte of
+    one line of each kind of the same recording)."""
     lines = _lines_of(calm5)
     data = b"".join(lines)
     full = [json.loads(x) for x in lines]

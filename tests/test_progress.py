@@ -92,21 +92,24 @@ def test_clock_text_is_h_mm_ss():
     assert (clock_text(None), clock_text(65.4), clock_text(3 * 3600 + 7)) == ("--", "0:01:05", "3:00:07")
 
 
-def test_tune_names_its_trials_by_their_optuna_number_everywhere(tmp_path):
+def test_tune_names_its_trials_by_their_optuna_number_everywhere(tmp_path, capsys):
     """The progress lines, the best-so-far, the CSV, the final 'best' line: one numbering,
-    Optuna's (trial 0: the defaults); was "trial 1/6 ... best (trial 0)"."""
-    p = subprocess.run([sys.executable, "-m", "sonarservo", "tune", "paper-calm", "--param", "kv=2:40:log",
-                        "--seeds", "1", "--duration", "3", "--trials", "3", "--batch", "1", "--dir", str(tmp_path)],
-                       cwd=REPO, capture_output=True, text=True, timeout=180)
-    assert p.returncode == 0, p.stderr
+    Optuna's (trial 0: the defaults); was "trial 1/6 ... best (trial 0)". The command's
+    ``main`` in the test's process (its output not a terminal: the plain lines a pipe gets;
+    the installed command's own process: test_tune, test_hostile_inputs)."""
+    from sim.experiments import tune
+    code = tune.main(["paper-calm", "--param", "kv=2:40:log", "--seeds", "1", "--duration", "3",
+                      "--trials", "3", "--batch", "1", "--dir", str(tmp_path)])
+    p = capsys.readouterr()
+    assert code == 0, p.err
     trials = [re.match(r"  trial (\d+) \((\d+)/3 complete\): kv ([\d.]+): (.*); (.*)$", ln)
-              for ln in p.stderr.splitlines() if ln.startswith("  trial ")]
+              for ln in p.err.splitlines() if ln.startswith("  trial ")]
     assert [int(m.group(1)) for m in trials] == [0, 1, 2] and [int(m.group(2)) for m in trials] == [1, 2, 3]
     with open(tmp_path / "trials.csv", newline="") as fh:
         rows = {int(r["trial"]): r for r in csv.DictReader(fh)}
     for m in trials:   # each line's gain is the CSV's for that trial number
         assert float(rows[int(m.group(1))]["kv"]) == pytest.approx(float(m.group(3)), rel=1e-3)
-    best = re.search(r"best: trial (\d+), cost ([\d.]+)", p.stdout)
+    best = re.search(r"best: trial (\d+), cost ([\d.]+)", p.out)
     said = re.search(r"best ([\d.]+) \(trial (\d+)\)", trials[-1].group(5))
     assert best and said and best.group(1) == said.group(2) and best.group(2)[:6] == said.group(1)[:6]
     assert float(rows[0]["kv"]) == 10.0   # trial 0 is the defaults

@@ -224,12 +224,16 @@ def test_tune_on_a_dask_local_cluster_runs_the_same_trials_as_here(dask_cluster)
     assert len(done) == 4 * 2
 
 
-def test_tune_command_with_scheduler_uses_the_cluster(dask_cluster, tmp_path):
+def test_tune_command_with_scheduler_uses_the_cluster(dask_cluster, tmp_path, monkeypatch, capsys):
+    """The command's ``main`` in the test's process (the cluster's workers are processes of
+    their own; the installed command's process: the tests below)."""
     addr = dask_cluster.scheduler_address
-    proc = _tune("paper-calm", "--param", "kx=0.3:1.5", "--seeds", "2", "--duration", "5", "--trials", "3",
-                 "--scheduler", addr, "--dir", "out", cwd=tmp_path)
-    assert proc.returncode == 0, proc.stderr
-    assert f"on Dask at {addr} (2 workers)" in proc.stdout
+    monkeypatch.chdir(tmp_path)
+    code = tune.main(["paper-calm", "--param", "kx=0.3:1.5", "--seeds", "2", "--duration", "5", "--trials", "3",
+                      "--scheduler", addr, "--dir", "out"])
+    said = capsys.readouterr()
+    assert code == 0, said.err
+    assert f"on Dask at {addr} (2 workers)" in said.out
     assert len(_complete(_journal(tmp_path / "out" / "study.journal"))) == 3
 
 
@@ -280,7 +284,9 @@ def test_tune_2_gains_3_seeds_20_trials_on_paper_waves_is_no_worse_than_the_defa
     assert f"best: trial {best.number}, cost {best.value:.4f}" in proc.stdout
 
 
-def test_an_interrupted_study_resumes_from_its_stored_trials(tmp_path):
+def test_an_interrupted_study_resumes_from_its_stored_trials(tmp_path, monkeypatch, capsys):
+    """A session SIGKILLed (a process of its own) after 3 stored trials; the resume and the
+    refusal of other settings are the command's ``main`` in the test's process."""
     args = ["paper-calm", "--param", "kx=0.3:1.5", "--seeds", "1", "--duration", "4", "--batch", "1",
             "--dir", "out"]
     journal = tmp_path / "out" / "study.journal"
@@ -307,9 +313,12 @@ def test_an_interrupted_study_resumes_from_its_stored_trials(tmp_path):
     kept = _trials(before)
     running = [t for t in before.trials if t.state == optuna.trial.TrialState.RUNNING]
     n = len(kept) + 3
-    res = _tune(*args, "--trials", str(n), cwd=tmp_path)
-    assert res.returncode == 0, res.stderr
-    assert f"(resumed: {len(kept)} complete trials stored)" in res.stderr
+    monkeypatch.chdir(tmp_path)
+    capsys.readouterr()
+    code = tune.main([*args, "--trials", str(n)])
+    err = capsys.readouterr().err
+    assert code == 0, err
+    assert f"(resumed: {len(kept)} complete trials stored)" in err
     after = _journal(journal)
     assert _trials(after)[:len(kept)] == kept               # the stored trials stay as they were
     assert len(_complete(after)) == n
@@ -321,8 +330,8 @@ def test_an_interrupted_study_resumes_from_its_stored_trials(tmp_path):
         else:  # killed before its gains were drawn (CI hit this once): nothing to run again
             assert again == []
     # resuming with other settings is refused, naming what differs
-    other = _tune(*[a if a != "kx=0.3:1.5" else "kx=0.3:1.2" for a in args], "--trials", str(n + 1), cwd=tmp_path)
-    assert other.returncode == 2 and "made with other settings (params differ)" in other.stderr
+    code = tune.main([*[a if a != "kx=0.3:1.5" else "kx=0.3:1.2" for a in args], "--trials", str(n + 1)])
+    assert code == 2 and "made with other settings (params differ)" in capsys.readouterr().err
 
 
 def test_sqlite_storage_resumes_too(tmp_path, capsys):
@@ -352,11 +361,13 @@ def test_a_trial_killed_before_its_gains_were_drawn_is_failed_and_not_queued_aga
         (drawn.params, drawn.number)]
 
 
-def test_a_session_killed_holding_the_journals_lock_is_resumed_once_the_lock_is_broken(tmp_path):
+def test_a_session_killed_holding_the_journals_lock_is_resumed_once_the_lock_is_broken(tmp_path, monkeypatch):
     """A session killed in the middle of a journal write leaves Optuna's lock behind. With the
     relative path of ``--dir out`` the lock's link pointed beside itself, at nothing, so the
     grace period never began and the resume waited for ever (the SIGKILL test above hit it
-    under load); now the lock is broken after JOURNAL_LOCK_GRACE_S (2 s here)."""
+    under load); now the lock is broken after JOURNAL_LOCK_GRACE_S (2 s here). The first
+    session is the command's ``main`` in the test's process; the killed one and the resume are
+    processes of their own."""
     args = ["paper-calm", "--param", "kx=0.3:1.5", "--seeds", "1", "--duration", "3", "--batch", "1",
             "--dir", "out"]
 
@@ -367,7 +378,8 @@ def test_a_session_killed_holding_the_journals_lock_is_resumed_once_the_lock_is_
                               capture_output=True, text=True, timeout=timeout,
                               env={**os.environ, "PYTHONPATH": REPO})
 
-    assert tune_with("", 2, 240).returncode == 0
+    monkeypatch.chdir(tmp_path)
+    assert tune.main([*args, "--trials", "2"]) == 0
     lock = tmp_path / "out" / "study.journal.lock"
     # dies inside its first journal write, after the write, before the lock is released
     killed = tune_with("os.fsync = lambda fd: os._exit(9)", 3, 240)
