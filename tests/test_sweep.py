@@ -271,14 +271,16 @@ def test_sweep_on_a_dask_cluster_gives_the_same_runs_as_in_this_process(dask_clu
     assert sorted((label, seed) for *_, label, seed in seen) == sorted((c.label, s) for c in cases for s in (1, 2))
 
 
-def test_sweep_command_with_scheduler_runs_on_the_cluster(dask_cluster, tmp_path):
+def test_sweep_command_with_scheduler_runs_on_the_cluster(dask_cluster, tmp_path, capsys):
+    """The command's ``main`` in the test's process (the cluster's workers are processes of
+    their own; the installed command's process: the linear damping sweep above)."""
     js = tmp_path / "sweep.json"
     addr = dask_cluster.scheduler_address
-    proc = subprocess.run([sys.executable, "-m", "sonarservo", "sweep", "paper-calm", "--single",
-                           "--factors", "buoyancy", "--duration", "8", "--scheduler", addr, "--json", str(js)],
-                          cwd=REPO, capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 0, proc.stderr
-    assert f"Dask at {addr}" in proc.stdout and "3 runs in" in proc.stdout
+    code = sweep.main(["paper-calm", "--single", "--factors", "buoyancy", "--duration", "8",
+                       "--scheduler", addr, "--json", str(js)])
+    said = capsys.readouterr()
+    assert code == 0, said.err
+    assert f"Dask at {addr}" in said.out and "3 runs in" in said.out
     doc = json.loads(js.read_text())
     assert [c["label"] for c in doc["cases"]] == ["nominal", "buoyancy -2 N", "buoyancy +2 N"]
     assert all(c["seeds"][0]["summary"]["duration_s"] == 8.0 for c in doc["cases"])
