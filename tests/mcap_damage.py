@@ -72,6 +72,17 @@ def flip_image_bit(src: str | Path, dst: str | Path, nth: int = 0) -> dict:
                 seen += 1
                 continue
             text = bytes(m.data)
+            if text[:4] == b"\x00\x01\x00\x00":   # a sensor_msgs/msg/Image (CDR, format 3): its pixels as they are
+                axes = _axes_after(in_chunks, ci, msgs, i, topics)
+                pix_at = 56 + (len(text) - 56) // 2   # (the pixels after its 56 bytes of head)
+                window = text[pix_at - 8:pix_at + 8]
+                at = bytes(c.chunk.data).find(window)
+                if at < 0 or bytes(c.chunk.data).find(window, at + 1) >= 0:
+                    raise AssertionError("that image's pixels are not found once in its chunk")
+                offset = c.data_offset + at + 8
+                raw[offset] ^= 0x01
+                Path(dst).write_bytes(bytes(raw))
+                return {"offset": offset, "chunk": c.index, "image_ns": m.log_time, "frame_t": axes["t"]}
             b64_at = text.index(b'"data"')
             b64_at = text.index(b'"', b64_at + 6) + 1
             b64 = text[b64_at:text.index(b'"', b64_at)]
@@ -84,8 +95,7 @@ def flip_image_bit(src: str | Path, dst: str | Path, nth: int = 0) -> dict:
                 first, end = len(data) // 2, len(data) - 12
             # the frame's axes: the sonar message after it (in the next chunk where the image
             # has a chunk of its own, as the recorder writes it)
-            after = msgs[i + 1:] + [n for _, later in in_chunks[ci + 1:] for n in later]
-            axes = next(json.loads(bytes(n.data)) for n in after if topics.get(n.channel_id) == S.SONAR_TOPIC)
+            axes = _axes_after(in_chunks, ci, msgs, i, topics)
             for k in range(first, end):
                 pos = 4 * (k // 3) + 1             # a base64 character inside this byte's quantum
                 ch = b64[pos]
@@ -103,6 +113,14 @@ def flip_image_bit(src: str | Path, dst: str | Path, nth: int = 0) -> dict:
                 return {"offset": offset, "chunk": c.index, "image_ns": m.log_time, "frame_t": axes["t"]}
             raise AssertionError("no literal of that image found in its chunk")
     raise AssertionError(f"{src}: fewer than {nth + 1} sonar images")
+
+
+def _axes_after(in_chunks: list, ci: int, msgs: list, i: int, topics: dict) -> dict:
+    """The axes of the image ``msgs[i]`` of chunk ``ci``: the sonar message after it (in the next
+    chunk where the image has a chunk of its own, as the recorder writes it)."""
+    from core.recording import schemas as S
+    after = msgs[i + 1:] + [n for _, later in in_chunks[ci + 1:] for n in later]
+    return next(json.loads(bytes(n.data)) for n in after if topics.get(n.channel_id) == S.SONAR_TOPIC)
 
 
 def flip_bit(src: str | Path, dst: str | Path, offset: int, bit: int = 0) -> None:

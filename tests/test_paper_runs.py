@@ -109,7 +109,7 @@ def test_sonarservo_run_writes_json_csv_and_a_record(tmp_path, capsys):
     assert float(rows[-1]["x_true"]) < 3.8                   # it moved towards the wall
     log = read_recording(rec)
     assert log.finished and set(log.metadata) == {"header", "recording", "summary"}
-    assert log.metadata["recording"]["format"] == "2"       # the high-rate channels as CDR
+    assert log.metadata["recording"]["format"] == "3"       # the high-rate channels, the image and the fix as CDR
     assert "/sonarservo/tick" in log.metadata["recording"]["cdr"].split()
     assert log.topic("/sonarservo/journal/mode") and len(log.topic("/sonarservo/tick")) == 300
     assert len(log.topic("/sonarservo/fix")) == summary["fixes_accepted"] + summary["fixes_rejected"]
