@@ -92,8 +92,10 @@ SYNC_BYTES = 4 << 20
 #: tick's at its end cost the loop 4-5x what it costs in a loop of them: the code and the
 #: values cold, among the tick's own) and then tells the child how far it wrote; counted as
 #: the entries kept, a tick and its poll each one (:meth:`ProcessRecorder.write_tick`: twice
-#: this many entries) ...
-HAND_OVER_TICKS = 50
+#: this many entries; 200 since session 15: 50 made ~150 hand-overs of a 120 s run, each a
+#: pickle in the loop and a wake-up of the child, and the child's wake-ups on a loaded machine
+#: are what the loop's wall waits for; docs/PERFORMANCE.md, recrun) ...
+HAND_OVER_TICKS = 200
 #: ... or after this much wall time, s, whichever comes first (an item for the pipe, a frame
 #: or a text, goes in its place among them: :meth:`ProcessRecorder._put` writes the entries
 #: kept before it first)
