@@ -29,8 +29,17 @@ against it; :class:`ConsistencyMonitor` watches the mean normalised innovation.
 Depth: a depth sample is taken as it comes unless it jumps from the last accepted one by
 more than ``depth_gate_m + depth_rate_max_mps * dt`` (a vehicle cannot change depth faster
 than that; a pressure sensor's spike or a garbled frame can): such a sample is refused and
-counted. If every sample is refused for ``depth_reacquire_s`` the depth really moved (a
-sensor re-zeroed, a fast dive): the newest sample is accepted and the jump reported.
+counted. Within a run of refusals the gate stops widening (it stays as it was at the run's
+first refusal: else a sensor giving only outliers has one taken as soon as the vehicle could
+have moved so far). If the refused samples agree with each other (each within the gate of the
+one before) for ``depth_reacquire_s``, the depth really moved (a sensor re-zeroed, a fast
+dive): the newest sample is accepted and the jump reported. Refused samples that disagree
+are outliers both ways, not a move: that run re-acquires nothing, and the depth's age grows
+until a sample is back within the gate (the navigation watchdog's, ``Engine._nav_t``).
+
+DVL: a sample is taken only if the vehicle can have that velocity (:func:`dvl_plausible`:
+its speed and acceleration bounds from the nominal model, ``core.limits.
+vehicle_velocity_bounds``); else it is a dropout (the last one held, its age growing).
 
 Timing: every control tick :meth:`WallEstimator.propagate` integrates from the previous
 tick with the trapezoidal rule on the latest sensor values and keeps a short history of
@@ -309,7 +318,12 @@ _N_EST = 17
 _FIX_T, _FIX_VX, _FIX_VPSI, _HEAD, _N = range(41, 46)
 #: the latest accepted depth sample's time (its depth is ``_DZ``: the depth gate's reference)
 _DEPTH_T = 46
-_N_STATE = 47
+#: the DVL's physics gate (:func:`dvl_plausible`): the fastest the vehicle moves over the
+#: ground along body x, y, z (m/s) and the most its velocity changes a second on each (m/s^2)
+#: plus the noise allowance of one sample (m/s); infinite (no gate) unless set
+(_DVL_VMAX_U, _DVL_VMAX_V, _DVL_VMAX_W, _DVL_AMAX_U, _DVL_AMAX_V, _DVL_AMAX_W,
+ _DVL_DV_NOISE) = range(47, 54)
+_N_STATE = 54
 #: the history's ring, a row a tick: its time, inputs (v1, r, phi, theta) and state (x, psi
 #: unwrapped, xdot), oldest at ``_HEAD``, ``_N`` rows
 _RT, _RV1X, _RV1Y, _RV1Z, _RR, _RPHI, _RTHETA, _RXX, _RPSI, _RXDOT = range(10)
@@ -655,14 +669,42 @@ def _put_depth(st, s: DepthSample) -> None:
 # ``st`` as the _put_* stores do and says whether it was taken.
 
 @njit(cache=True)
+def dvl_plausible(st, t: float, u: float, v: float, w: float) -> bool:
+    """The DVL's physics gate: a finite body velocity (m/s) at ``t`` (s) the vehicle can have,
+    each component within the vehicle's speed bound (``_DVL_VMAX_*``) and within what its
+    acceleration bound (``_DVL_AMAX_*``) allows since the last taken sample, plus one sample's
+    noise (``_DVL_DV_NOISE``; no last sample: the speed bound alone). The bounds are the
+    vehicle's (:func:`core.limits.vehicle_velocity_bounds`), not the DVL's data sheet: one
+    sample of -12 m/s, within the data sheet's +-20, moves the dead-reckoned x by metres."""
+    if not (math.isfinite(u) and math.isfinite(v) and math.isfinite(w)):
+        return False
+    if (abs(u) > st[_DVL_VMAX_U] or abs(v) > st[_DVL_VMAX_V]
+            or abs(w) > st[_DVL_VMAX_W]):
+        return False
+    noise = st[_DVL_DV_NOISE]
+    if st[_HAS_DVL] == 0.0 or noise == math.inf:   # (no last sample, or no gate set)
+        return True
+    dt = t - st[_DVL_T]
+    dt = dt if dt > 0.0 else 0.0
+    return (abs(u - st[_DU]) <= st[_DVL_AMAX_U] * dt + noise
+            and abs(v - st[_DV]) <= st[_DVL_AMAX_V] * dt + noise
+            and abs(w - st[_DW]) <= st[_DVL_AMAX_W] * dt + noise)
+
+
+@njit(cache=True)
 def intake_dvl(st, t: float, u: float, v: float, w: float, valid: bool) -> bool:
-    """A DVL sample (time s, body velocity m/s, bottom lock): taken when valid with a finite
-    velocity (the bottom lock's loss cleared); else the first invalid one after a valid one
-    starts the hold timer (``_DVL_LOST_T``). Returns whether it was taken."""
-    if valid and math.isfinite(u) and math.isfinite(v) and math.isfinite(w):
+    """A DVL sample (time s, body velocity m/s, bottom lock): taken when valid with a velocity
+    the vehicle can have (:func:`dvl_plausible`; the bottom lock's loss cleared); else, when
+    invalid (or not finite), the first after a valid one starts the hold timer
+    (``_DVL_LOST_T``). A valid finite sample refused by the physics gate is a dropout: the last taken one is held as through a
+    lost ping (its age grows: ``dvl_hold_s``, the navigation watchdog). Returns whether it was
+    taken."""
+    if valid and dvl_plausible(st, t, u, v, w):
         st[_HAS_DVL], st[_DVL_T], st[_DU], st[_DV], st[_DW] = 1.0, t, u, v, w
         st[_DVL_LOST] = 0.0
         return True
+    if valid and math.isfinite(u) and math.isfinite(v) and math.isfinite(w):
+        return False   # (refused by the physics gate: a dropout, no loss of lock)
     if st[_DVL_LOST] == 0.0:
         st[_DVL_LOST], st[_DVL_LOST_T] = 1.0, t
     return False
@@ -783,7 +825,11 @@ class WallEstimator:
         The fastest the vehicle's depth can change, m/s (the gate widens by it per second
         since the last accepted sample).
     depth_reacquire_s : float
-        After this long with every depth sample refused, the newest is accepted, s.
+        After this long with every depth sample refused and the refused ones agreeing with
+        each other, the newest is accepted, s.
+
+    The DVL's physics gate is off until :meth:`set_vehicle_bounds` (the engine sets it from
+    its nominal model).
     """
 
     def __init__(self, lever_arm: tuple[float, float, float] = SONAR_LEVER_ARM, *,
@@ -805,12 +851,16 @@ class WallEstimator:
         #: updated in place by the compiled propagate
         self._st = np.zeros(_N_STATE)
         self._st[_POWER] = VARIANCE_POWER
+        self._st[_DVL_VMAX_U:_DVL_DV_NOISE + 1] = math.inf   # (no physics gate: set_vehicle_bounds)
+        self.dvl_refused = 0
+        self.last_dvl_refusal = ""
         self.dr_sigma_v_mps = positive("dr_sigma_v_mps", dr_sigma_v_mps)
         self.dr_sigma_r = math.radians(positive("dr_sigma_r_deg_s", dr_sigma_r_deg_s))
         self.depth_gate_m = positive("depth_gate_m", depth_gate_m)
         self.depth_rate_max_mps = positive("depth_rate_max_mps", depth_rate_max_mps)
         self.depth_reacquire_s = positive("depth_reacquire_s", depth_reacquire_s)
-        self._depth_refused_since: float | None = None  # first refusal of the current run
+        #: the current run of refused depth samples (:meth:`_depth_in_run`), None: none
+        self._depth_refused_since: tuple | None = None
         self.depth_refused = 0
         self.depth_jumps = 0  # depth steps taken after depth_reacquire_s of refusals
         self.last_depth_refusal = ""
@@ -929,11 +979,53 @@ class WallEstimator:
         self._ticks = self._ticks
 
     # ---------------------------------------------------------------------- intake
-    def on_dvl(self, s: DvlSample) -> None:
-        """Latest-value intake of a DVL sample (an invalid one starts the hold timer:
-        :func:`intake_dvl`)."""
-        if _intake_dvl(self._stv, s.t, s.u, s.v, s.w, s.valid):
+    def on_dvl(self, s: DvlSample) -> bool:
+        """Latest-value intake of a DVL sample (an invalid one starts the hold timer; one the
+        vehicle cannot have is refused: :func:`intake_dvl`, compiled: its physics gate's call).
+
+        Returns
+        -------
+        bool
+            Whether it was taken; a valid sample refused by the physics gate is counted
+            (``dvl_refused``) and ``last_dvl_refusal`` says why.
+        """
+        if intake_dvl(self._st, s.t, s.u, s.v, s.w, s.valid):
             self._dvl_s = s   # (the _dvl descriptor's; its floats stored by intake_dvl)
+            return True
+        if s.valid:
+            self.dvl_refused += 1
+            self.last_dvl_refusal = self._dvl_refusal(s)
+        return False
+
+    def _dvl_refusal(self, s: DvlSample) -> str:
+        """Why :func:`dvl_plausible` refused the valid sample ``s``."""
+        st, vel = self._st, (s.u, s.v, s.w)
+        if not all(math.isfinite(c) for c in vel):
+            return f"DVL velocity ({s.u!r}, {s.v!r}, {s.w!r}) m/s is not a number: refused"
+        last = self._dvl_s if st[_HAS_DVL] != 0.0 else None
+        dt = max(s.t - last.t, 0.0) if last is not None else 0.0
+        for i, (axis, c) in enumerate(zip("uvw", vel)):
+            vmax = st[_DVL_VMAX_U + i]
+            if abs(c) > vmax:
+                return (f"DVL sample {axis} {c:+.2f} m/s refused: beyond the vehicle's "
+                        f"{vmax:.2f} m/s (its terminal speed with a margin, and the current)")
+            if last is not None:
+                dv, allowed = c - (last.u, last.v, last.w)[i], st[_DVL_AMAX_U + i] * dt + st[_DVL_DV_NOISE]
+                if abs(dv) > allowed:
+                    return (f"DVL sample {axis} {c:+.2f} m/s refused: {dv:+.2f} m/s from the last "
+                            f"taken {dt:.2f} s before; the vehicle changes it by {allowed:.2f} m/s "
+                            f"at most")
+        return "DVL sample refused"
+
+    def set_vehicle_bounds(self, speed_mps, accel_mps2, noise_mps: float) -> None:
+        """The DVL's physics gate (:func:`dvl_plausible`): the vehicle's speed bound over the
+        ground along body x, y, z (m/s, 3), its acceleration bound (m/s^2, 3) and one
+        sample's noise allowance (m/s): :func:`core.limits.vehicle_velocity_bounds`."""
+        st = self._st
+        st[_DVL_VMAX_U:_DVL_VMAX_W + 1] = [positive("speed bound", float(v)) for v in speed_mps]
+        st[_DVL_AMAX_U:_DVL_AMAX_W + 1] = [positive("acceleration bound", float(a))
+                                           for a in accel_mps2]
+        st[_DVL_DV_NOISE] = positive("noise allowance", float(noise_mps))
 
     def on_gyro(self, s: GyroSample) -> None:
         """Latest-value intake of the yaw rate (invalid samples are ignored: :func:`intake_gyro`)."""
@@ -956,10 +1048,12 @@ class WallEstimator:
             False when the sample is refused (non-finite, or a jump no vehicle makes: see
             the module docstring); ``last_depth_refusal`` then says why.
         """
+        run = self._depth_refused_since
+        if run is not None and math.isfinite(s.z):
+            return self._depth_in_run(s, run)
         verdict = _depth_gate(self._stv, s.t, s.z, self.depth_gate_m, self.depth_rate_max_mps)
         if verdict == DEPTH_IN_GATE:
             self._depth_s = s   # (the _depth descriptor's: its floats stored by depth_gate)
-            self._depth_refused_since = None
             return True
         if verdict == DEPTH_FIRST:
             self._depth_s = s
@@ -968,23 +1062,70 @@ class WallEstimator:
             self.depth_refused += 1
             self.last_depth_refusal = f"depth {s.z!r} is not a number"
             return False
-        last = self._depth_s
-        jump = s.z - last.z
-        dt = s.t - last.t
-        allowed = self.depth_gate_m + self.depth_rate_max_mps * (dt if dt > 0.0 else 0.0)
-        if self._depth_refused_since is None:
-            self._depth_refused_since = float(s.t)
-        if s.t - self._depth_refused_since >= self.depth_reacquire_s:
-            self.last_depth_refusal = (f"depth moved {jump:+.2f} m and stayed for "
-                                       f"{s.t - self._depth_refused_since:.1f} s: taken")
-            self.depth_jumps += 1
+        # the first refusal: a run begins (its first time; the agreeing run's start, its last
+        # sample: _depth_in_run)
+        t = float(s.t)
+        self._depth_refused_since = (t, t, t, float(s.z), 1)
+        return self._depth_refuse(s, self._depth_gate_at(t))
+
+    def _depth_gate_at(self, t: float) -> float:
+        """The depth gate at ``t`` (s) about the last accepted sample, m (:func:`depth_gate`'s
+        ``allowed``)."""
+        dt = t - self._depth_s.t
+        return self.depth_gate_m + self.depth_rate_max_mps * (dt if dt > 0.0 else 0.0)
+
+    def _depth_refuse(self, s: DepthSample, allowed: float) -> bool:
+        self.depth_refused += 1
+        self.last_depth_refusal = (f"depth sample {s.z - self._depth_s.z:+.2f} m from the last "
+                                   f"accepted one (gate {allowed:.2f} m) refused")
+        return False
+
+    def _depth_in_run(self, s: DepthSample, run) -> bool:
+        """A finite depth sample within a run of refusals (``_depth_refused_since``: the run's
+        first refusal ``t0``, the start of its agreeing samples ``ta`` (NaN: they disagreed),
+        the last refused sample's time and depth, the agreeing samples' count; a float alone
+        from a recording of before: ``t0``). The gate no longer widens with the time since the
+        last accepted sample (a sensor giving only outliers would else have one taken as soon
+        as the vehicle could have moved so far): taken within the gate as it stood at ``t0``
+        (a spike's or a short burst's end; once the run is ``depth_reacquire_s`` old, only with
+        the sample before it agreeing: one lucky outlier is not the depth back), or, when the
+        refused samples have agreed with each other (each within the gate of the one before)
+        for ``depth_reacquire_s``, the newest as the depth that moved and stayed.
+        One sample that disagrees ends the re-acquisition for this run: outliers both ways
+        are not a move, and only the gate at ``t0`` takes a depth again (the depth's age grows
+        meanwhile: the navigation watchdog's)."""
+        if not isinstance(run, tuple):   # (a recording of before: the run's first refusal)
+            run = (float(run), math.nan, math.nan, math.nan, 0)
+        t0, ta, tp, zp, n = run
+        t, z = float(s.t), float(s.z)
+        allowed = self._depth_gate_at(t0)
+        dt = t - tp
+        agrees = abs(z - zp) <= self.depth_gate_m + self.depth_rate_max_mps * (dt if dt > 0.0 else 0.0)
+        if abs(z - self._depth_s.z) <= allowed and (t - t0 < self.depth_reacquire_s or agrees):
             self._depth = s
             self._depth_refused_since = None
             return True
-        self.depth_refused += 1
-        self.last_depth_refusal = (f"depth sample {jump:+.2f} m from the last accepted one "
-                                   f"(gate {allowed:.2f} m) refused")
-        return False
+        if math.isfinite(ta) and agrees:
+            n += 1
+            if t - ta >= self.depth_reacquire_s:
+                self.last_depth_refusal = (
+                    f"depth moved {z - self._depth_s.z:+.2f} m and stayed for {t - ta:.1f} s: "
+                    f"taken ({n} refused samples agreeing with each other)")
+                self.depth_jumps += 1
+                self._depth = s
+                self._depth_refused_since = None
+                return True
+        elif math.isfinite(ta):
+            ta = math.nan   # (they disagree: no re-acquisition in this run)
+        self._depth_refused_since = (t0, ta, t, z, n)
+        if not math.isfinite(ta):
+            self.depth_refused += 1
+            self.last_depth_refusal = (
+                f"depth sample {z - self._depth_s.z:+.2f} m from the last accepted one refused: "
+                f"the refused samples disagree with each other (an outlier's noise, not a move); "
+                f"taken again within {allowed:.2f} m of {self._depth_s.z:.2f} m")
+            return False
+        return self._depth_refuse(s, allowed)
 
     # ---------------------------------------------------------------------- propagation
     def propagate(self, t: float) -> Estimate:

@@ -210,6 +210,42 @@ GEMINI_SOUND_SPEED = Limit("sound speed", SOUND_SPEED.lo, SOUND_SPEED.hi, "m/s",
 #: (Pathfinder, Explorer) to +-20 m/s (WorkHorse); the int16 mm/s field reaches 32.8.
 DVL_VELOCITY = Limit("bottom-track velocity", -20.0, 20.0, "m/s",
                      "an RDI DVL measures at most +-20 m/s")
+#: The vehicle's physics bound the DVL's samples far more narrowly than the data sheet:
+#: :func:`vehicle_velocity_bounds` (the estimator's physics gate, ``core.fusion.dvl_plausible``).
+#: A body velocity over the ground is taken up to this many times the vehicle's terminal speed
+#: on its axis (full thrust against the nominal model's damping: a 20 % model error and a
+#: wave's push are within it) ...
+VEHICLE_SPEED_MARGIN = 1.5
+#: ... plus the fastest water it is carried by, m/s (twice the scenarios' strongest current,
+#: 0.5 m/s; beyond what its 0.72 m/s of surge holds against)
+WATER_SPEED_MAX_MPS = 1.0
+#: One DVL sample's noise allowance on a change of velocity, m/s (the Explorer's single-ping
+#: bottom-track noise is about 5 mm/s at low speed; ten times it)
+DVL_SAMPLE_NOISE_MPS = 0.05
+
+
+def vehicle_velocity_bounds(model) -> tuple[tuple[float, ...], tuple[float, ...], float]:
+    """The DVL's physics gate's figures from the nominal model (``core.control.NominalModel``:
+    its M, Dl, Dq and tau_max): per body axis x, y, z the speed bound over the ground, m/s,
+    ``v_b = VEHICLE_SPEED_MARGIN v_t + WATER_SPEED_MAX_MPS`` with ``v_t`` the terminal speed
+    under full thrust (``core.control.terminal_speed``), and the acceleration bound, m/s^2,
+    ``(tau_max + D(v_b) v_b) / M_ii + r_t v_b'``: full thrust and the drag at the speed bound
+    together, plus the body frame's turn at the terminal yaw rate ``r_t`` carrying the other
+    horizontal axis' bound ``v_b'`` (eq. 3's Coriolis term; none on z); and
+    :data:`DVL_SAMPLE_NOISE_MPS`. Reference vehicle: 2.08, 1.48, 1.66 m/s; about 7.5, 6.4,
+    5.8 m/s^2 (1.5 m/s in a 5 Hz ping's 0.2 s)."""
+    from core.control import terminal_speed   # (core.control imports what imports this)
+    M, Dl, Dq, tau = (np.asarray(a, dtype=float) for a in (model.M, model.Dl, model.Dq,
+                                                           model.tau_max))
+    speed = [VEHICLE_SPEED_MARGIN * terminal_speed(tau[i], Dl[i], Dq[i]) + WATER_SPEED_MAX_MPS
+             for i in range(3)]
+    r_t = terminal_speed(tau[3], Dl[5], Dq[5])
+    turn = (r_t * speed[1], r_t * speed[0], 0.0)
+    accel = [float((tau[i] + (Dl[i] + Dq[i] * speed[i]) * speed[i]) / M[i, i] + turn[i])
+             for i in range(3)]
+    return tuple(speed), tuple(accel), DVL_SAMPLE_NOISE_MPS
+
+
 #: Range to the bottom per beam, m: the 600 kHz Pathfinder/Explorer track to about 90 m, a
 #: 75 kHz Ocean Surveyor to about 700 m (tests/data/dvl/vmdas02_os.ENR: 314-479 m); 0 means
 #: no detection (not a sample).

@@ -43,6 +43,7 @@ from core.actuator_monitor import SurgeResponseMonitor, surge_step_sonar
 from core.control import SATURATION_FLAGS, NominalModel, WallFollower, thrust_sent
 from core.detect import WallDetector, WallFix, WallLine
 from core.fusion import ConsistencyMonitor, Estimate, WallEstimator
+from core.limits import vehicle_velocity_bounds
 from core.link import Link
 from core.messages import (AttitudeSample, AutopilotState, AutopilotText, DepthSample, DeviceRefusal,
                            DvlSample, GyroSample, SonarBeam, SonarDetection, SonarFrame)
@@ -124,6 +125,8 @@ class Engine(ModeLadder, ControlLaws, Perception, LostWall, Evasion, Ident, Watc
         # autopilot's MEMS yaw rate is noisier than a fibre-optic gyro); a simulated link has none
         noise = getattr(link, "fusion_noise", None)
         self.fusion = WallEstimator(cfg.lever_arm, **(noise if isinstance(noise, dict) else {}))
+        # the DVL's samples bounded by the vehicle's physics, not only the data sheet's
+        self.fusion.set_vehicle_bounds(*vehicle_velocity_bounds(self.model))
         #: a scanning sonar's sector, beams and sweeps (core.engine.scanning)
         self._scan_init()
         self._defaults = (cfg.setpoint, cfg.gains, cfg.detector)
@@ -187,6 +190,8 @@ class Engine(ModeLadder, ControlLaws, Perception, LostWall, Evasion, Ident, Watc
         self._report_link: Any = None
         self._report_to: Callable | None = None
         self._depth_alert_t = -math.inf  # refused depth samples are reported every 10 s at most
+        # (the DVL's: the last report's time, the last sample taken before the last refusal)
+        self._dvl_alert_t, self._dvl_alert_of = -math.inf, None
 
     def _reset_situation(self) -> None:
         """The corner, wall-end and lost-wall logic start over, the failsafe unlatched (arming
@@ -214,6 +219,17 @@ class Engine(ModeLadder, ControlLaws, Perception, LostWall, Evasion, Ident, Watc
             self._depth_alert_t = t
             self._alert("info", f"{self.fusion.last_depth_refusal} "
                                 f"({self.fusion.depth_refused} so far)")
+
+    def _dvl_refused(self, t: float) -> None:
+        """Report the DVL's physics gate's refusals: the first of a run (the sample before it
+        taken) and every 10 s at most after it (``fu.last_dvl_refusal`` names the figures)."""
+        fu = self.fusion
+        taken = fu._dvl.t if fu._dvl is not None else None   # (the last sample taken)
+        if t - self._dvl_alert_t >= 10.0 or taken != self._dvl_alert_of:
+            self._dvl_alert_t = t
+            self._alert("warning", f"{fu.last_dvl_refusal} ({fu.dvl_refused} so far): held "
+                                   f"as a lost ping")
+        self._dvl_alert_of = taken
 
     @property
     def armed(self) -> bool:
@@ -278,15 +294,18 @@ class Engine(ModeLadder, ControlLaws, Perception, LostWall, Evasion, Ident, Watc
                 fu.on_attitude(s)
                 n_att += 1
             elif typ is DvlSample:
-                fu.on_dvl(s)
                 n_dvl += 1
-                if s.valid:
+                if fu.on_dvl(s):   # (only a sample taken refreshes the DVL's age)
                     nav_t["dvl"] = s.t
+                elif s.valid:
+                    self._dvl_refused(t)
             elif typ is DepthSample:
                 jumps = fu.depth_jumps
+                n_depth += 1
                 if not fu.on_depth(s) or fu.depth_jumps != jumps:
                     self._depth_refused(t, fu.depth_jumps != jumps)
-                n_depth += 1
+                    if fu.depth_jumps == jumps:
+                        continue   # (refused: the depth's age grows)
                 nav_t["depth"] = s.t
             elif typ is SonarFrame or typ is SonarDetection:  # a detection: fix fidelity (sim)
                 if frames:

@@ -95,6 +95,10 @@ NOT_STATE: dict[str, dict[str, tuple[str, str]]] = {
         "_tick_samples": (DERIVED, "the samples of the last tick, counted again every tick"),
         "_report_link": (CONFIG, "wiring: the link whose optional report was looked up"),
         "_report_to": (CONFIG, "wiring: that link's report method, or None"),
+        "_dvl_alert_t": (EPHEMERAL, "when the DVL's physics gate last alerted (its alerts' "
+                                    "rate only; a key added after STATE_VERSION 3's recordings)"),
+        "_dvl_alert_of": (EPHEMERAL, "the DVL sample taken before its gate's last refusal "
+                                     "(whether a refusal begins a run: alerts only)"),
         "_report_error": (EPHEMERAL, "the last failure of the link's report (display)"),
         "_journal_t": (EPHEMERAL, "within a tick only: its time for the law to take it into "
                                   "the tuning journal (NaN between ticks, and once the law "
@@ -136,6 +140,9 @@ NOT_STATE: dict[str, dict[str, tuple[str, str]]] = {
         "_gyro_s": (DERIVED, "the state's _gyro (its property's)"),
         "_att_s": (DERIVED, "the state's _att (its property's)"),
         "_depth_s": (DERIVED, "the state's _depth (its property's)"),
+        "dvl_refused": (EPHEMERAL, "the DVL's physics gate's refusals counted (display and "
+                                   "alerts; a key added after STATE_VERSION 3's recordings)"),
+        "last_dvl_refusal": (EPHEMERAL, "the DVL's physics gate's last refusal (display)"),
     },
     "detector": {
         "_compare_fits": (CONFIG, "whether the alternative fits run: display only"),

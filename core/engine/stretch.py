@@ -158,17 +158,22 @@ PERIOD_RING = 500
 
 @njit(cache=True)
 def _prescan(rows: np.ndarray, m: int, st: np.ndarray, gate: float, rate: float) -> bool:
-    """Whether the rows ``rows[:m]`` take the quiet intake: every row of the four kinds and
-    every depth the gate takes (:func:`core.fusion.depth_gate` judged on a copy of ``st``:
-    nothing written)."""
+    """Whether the rows ``rows[:m]`` take the quiet intake: every row of the four kinds,
+    every depth the gate takes (:func:`core.fusion.depth_gate`) and every valid DVL sample
+    the physics gate takes (:func:`core.fusion.intake_dvl`: a refusal is reported in
+    Python), judged on a copy of ``st``: nothing written."""
     scratch = st
     copied = False
     for j in range(m):
         kind = rows[j, 0]
-        if kind == KIND_DEPTH:
+        if kind == KIND_DEPTH or (kind == KIND_DVL and rows[j, 6] != 0.0):
             if not copied:
                 scratch = st.copy()
                 copied = True
+            if kind == KIND_DVL:
+                if not intake_dvl(scratch, rows[j, 1], rows[j, 2], rows[j, 3], rows[j, 4], True):
+                    return False
+                continue
             v = depth_gate(scratch, rows[j, 1], rows[j, 2], gate, rate)
             if v != DEPTH_IN_GATE and v != DEPTH_FIRST:
                 return False

@@ -1,0 +1,255 @@
+"""The navigation intake's gates on evidence of trouble (safety review 15, findings 2, 6, 7):
+a DVL sample the vehicle cannot have is refused (a dropout), not dead-reckoned into metres
+of false distance; a surge fault's cut needs the sonar not to disagree; the depth gate takes a
+moved depth only from refused samples that agree with each other, and only a sample taken
+refreshes a device's age (the navigation watchdog's).
+
+Each flight has its disturbance: a 0.1 m/s current into the wall, the faulty samples. The
+figures of the code before these gates are in the tests' comments ("before: ...").
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import random
+
+import numpy as np
+import pytest
+
+from core.control import NominalModel
+from core.engine import Engine
+from core.fusion import WallEstimator
+from core.limits import DVL_SAMPLE_NOISE_MPS, vehicle_velocity_bounds
+from core.messages import DepthSample, DvlSample
+from core.modes import FAILSAFE
+from flights import Polled
+from sim.scenario import BUILTINS, build, parse_scenario
+from sim.truth import followed_wall, true_wall_state_and_sonar
+
+#: paper-calm with a 0.1 m/s current into the wall (the review's calm_current)
+CALM_CURRENT = parse_scenario(BUILTINS["paper-calm"] + "\n[current]\nspeed_mps = 0.1\n"
+                              "direction_deg = 0.0\n", "calm-current", "test")
+
+
+def fly(seconds: float, change=None, quiet: bool = False, sc=CALM_CURRENT, faults=None):
+    """Fly ``sc`` at fix fidelity, seed 1, armed at 0 s, for ``seconds``; ``change(eng,
+    samples)`` may alter a tick's samples. ``quiet``: the ticks without a sonar detection
+    through the compiled quiet tick (``Engine.quiet_tick``, the stretch's), else every tick
+    ``Engine.tick``. Returns the engine, the simulator, the closest sonar clearance (m), the
+    largest true depth error (m) and every tick's (mode, thrust)."""
+    from core.sample_rows import rows_of_samples
+    if faults:
+        from sim.faults import parse_faults
+        sc = dataclasses.replace(sc, faults=parse_faults(list(faults), seconds))
+    sim, link, cfg = build(sc, 1, "fix")
+    polled = Polled(link)
+    eng = Engine(polled, cfg)
+    assert eng.command({"op": "arm"})["ok"]
+    closest, dz, ticks, rows = math.inf, 0.0, [], np.zeros((16, 8))
+    for _ in range(int(round(seconds / cfg.period_s))):
+        link.advance(cfg.period_s)
+        samples = link.poll()
+        if change is not None:
+            samples = change(eng, list(samples))
+        got = rows_of_samples(samples, rows) if quiet else None
+        if got is None:
+            polled.__dict__["pending"] = samples
+            eng.tick()
+        else:
+            rows = got[0]
+            eng.quiet_tick(rows, got[1])
+        x, psi, z, _, p = true_wall_state_and_sonar(sim.eta, sim.nu,
+                                                    followed_wall(sim.world, sim.eta))
+        closest = min(closest, sim.world.clearance(np.asarray(p)))
+        if math.isfinite(eng.estimate.z):
+            dz = max(dz, abs(eng.estimate.z - z))
+        ticks.append((eng.mode, tuple(float(v) for v in eng.tau)))
+    return eng, sim, closest, dz, ticks
+
+
+def dvl_spike(u: float, at_s: float):
+    """One DVL sample's surge velocity replaced by ``u`` (m/s) at ``at_s``."""
+    done = [False]
+
+    def change(eng, samples):
+        for i, s in enumerate(samples):
+            if type(s) is DvlSample and not done[0] and s.t >= at_s:
+                done[0] = True
+                samples[i] = dataclasses.replace(s, u=u)
+        return samples
+    return change
+
+
+def alert_texts(eng):
+    return [a["text"] for a in eng.alerts]
+
+
+# -- the DVL's physics gate -----------------------------------------------------------------
+
+def test_the_reference_vehicles_bounds_from_its_nominal_model():
+    speed, accel, noise = vehicle_velocity_bounds(NominalModel.from_params())
+    # 1.5 x the terminal speeds 0.72, 0.32, 0.44 m/s, plus 1 m/s of water
+    assert np.allclose(speed, (2.084, 1.478, 1.660), atol=1e-3)
+    assert np.allclose(accel, (7.50, 6.37, 5.82), atol=1e-2)
+    assert noise == DVL_SAMPLE_NOISE_MPS
+    # far inside the data sheet's +-20 m/s (core.limits.DVL_VELOCITY)
+    assert max(speed) < 20.0 / 5
+
+
+def test_dvl_samples_the_vehicle_cannot_have_are_refused_as_dropouts():
+    fu = WallEstimator()
+    fu.set_vehicle_bounds(*vehicle_velocity_bounds(NominalModel.from_params()))
+    assert fu.on_dvl(DvlSample(0.0, 0.2, 0.0, 0.0, valid=True))
+    assert fu.on_dvl(DvlSample(0.2, 0.3, 0.01, 0.0, valid=True))
+    # within the speed bound, a change no thrust and drag make in 0.1 s
+    assert not fu.on_dvl(DvlSample(0.3, 0.3, -1.2, 0.0, valid=True))
+    assert fu.last_dvl_refusal == ("DVL sample v -1.20 m/s refused: -1.21 m/s from the last "
+                                   "taken 0.10 s before; the vehicle changes it by 0.69 m/s "
+                                   "at most")
+    # beyond the speed bound (within the data sheet's): refused, the last one held
+    assert not fu.on_dvl(DvlSample(0.4, -12.0, 0.0, 0.0, valid=True))
+    assert "u -12.00 m/s refused: beyond the vehicle's 2.08 m/s" in fu.last_dvl_refusal
+    assert fu._dvl.t == 0.2 and fu._dvl_lost_t is None   # a dropout, not a lost bottom lock
+    assert fu.on_dvl(DvlSample(0.6, 0.3, -1.2, 0.0, valid=True))   # (0.4 s: possible)
+    assert fu.on_dvl(DvlSample(0.8, 0.3, -1.4, 0.0, valid=True))
+    assert fu.dvl_refused == 2
+    est = fu.propagate(1.0)
+    assert est.v == -1.4
+    # a lost bottom lock is as before
+    assert not fu.on_dvl(DvlSample(1.2, math.nan, math.nan, math.nan, valid=False))
+    assert fu._dvl_lost_t == 1.2 and fu.dvl_refused == 2
+
+
+def test_without_bounds_the_estimator_takes_any_finite_sample():
+    fu = WallEstimator()
+    assert fu.on_dvl(DvlSample(0.0, 0.2, 0.0, 0.0, valid=True))
+    assert fu.on_dvl(DvlSample(0.0, -12.0, 0.0, 0.0, valid=True))   # (same time: dt 0)
+
+
+@pytest.mark.parametrize("u", [-12.0, -5.0, -2.0])
+def test_one_dvl_spike_in_a_current_gives_no_failsafe_and_no_contact(u):
+    # before (e716f5a), -12 m/s at 10 s: FAILSAFE "surge not responding (pushed astern ...);
+    # opening at 0.9 m/s at 4.3 m from the wall: disarmed" at 11.6 s (true x 2 m), the hull on
+    # the wall from 21 s (run to 100 s: 352 contacts); -5 m/s: every fix rejected, parked at
+    # 1.56 m for x_d 2.5 m; -2 m/s is within the speed bound: the acceleration's refuses it
+    eng, sim, closest, _, ticks = fly(30.0, dvl_spike(u, 10.0))
+    assert not sim.contacts
+    assert {m for m, _ in ticks[int(12.0 / eng.config.period_s):]} == {"SERVOING"}
+    assert closest > 2.0
+    assert eng.fusion.dvl_refused == 1
+    assert any(t.startswith(f"DVL sample u {u:+.2f} m/s refused") for t in alert_texts(eng))
+    assert eng.fixes_rejected == 0   # the estimate never left the sonar's wall
+
+
+def test_a_dvl_spike_breaks_the_quiet_tick_into_python_with_the_same_flight():
+    a = fly(14.0, dvl_spike(-12.0, 10.0))
+    b = fly(14.0, dvl_spike(-12.0, 10.0), quiet=True)
+    assert a[4] == b[4]
+    assert a[0].fusion.dvl_refused == b[0].fusion.dvl_refused == 1
+    assert alert_texts(a[0]) == alert_texts(b[0])
+
+
+def test_a_dvl_giving_only_implausible_samples_goes_stale():
+    # every DVL sample from 10 s 3 m/s astern: refused, the DVL's age grows, the watchdog's
+    # FAILSAFE names the DVL (before: taken, nav fresh, the estimate carried off the wall)
+    def change(eng, samples):
+        return [dataclasses.replace(s, u=-3.0) if type(s) is DvlSample and s.t >= 10.0 else s
+                for s in samples]
+    eng, sim, _, _, ticks = fly(13.0, change)
+    assert eng.mode == FAILSAFE and "DVL" in eng.mode_reason
+    modes = [m for m, _ in ticks]
+    first = modes.index(FAILSAFE) * eng.config.period_s
+    assert 10.9 < first < 11.5, first
+
+
+# -- the surge fault's cut and the sonar --------------------------------------------------
+
+def test_surge_fault_is_not_cut_while_the_sonar_disagrees():
+    # the DVL's surge drifting to 0.9 m/s astern over 2 s (within the vehicle's physics, so
+    # the gate takes it) while the vehicle holds its wall in the current: the surge monitor
+    # sees "pushed astern, opening" and the estimate runs off; the sonar's fixes, rejected,
+    # still see the wall at 2.5 m
+    def change(eng, samples):
+        out = []
+        for s in samples:
+            if type(s) is DvlSample and 10.0 <= s.t < 16.0:
+                s = dataclasses.replace(s, u=s.u - 0.9 * min(1.0, (s.t - 10.0) / 2.0))
+            out.append(s)
+        return out
+    eng, sim, closest, _, ticks = fly(24.0, change)
+    assert not sim.contacts
+    assert FAILSAFE not in {m for m, _ in ticks}
+    assert closest > 1.5
+
+
+# -- the depth gate -------------------------------------------------------------------------
+
+def test_depth_gate_takes_no_random_depth():
+    # the review's probe: 10 s of a depth sensor's noise between -5 and +20 m
+    # (before: 8 of 100 taken, "depth moved +15.14 m and stayed for 1.0 s")
+    fu = WallEstimator()
+    t = 0.0
+    for _ in range(20):
+        assert fu.on_depth(DepthSample(t=t, z=0.75))
+        t += 0.1
+    rng = random.Random(1)
+    taken = []
+    for _ in range(100):
+        z = rng.uniform(-5.0, 20.0)
+        if fu.on_depth(DepthSample(t=t, z=z)):
+            taken.append(z)
+        t += 0.1
+    # none as a move; one landed within the 0.25 m gate of the true depth in the run's first
+    # second (a spike's end is taken so) and is no further off than that
+    assert fu.depth_jumps == 0 and len(taken) == 1 and abs(taken[0] - 0.75) < 0.25
+    assert "disagree with each other" in fu.last_depth_refusal
+    # the sensor back: taken within the gate as it stood at the first refusal, once two
+    # samples agree (the run is older than depth_reacquire_s)
+    assert not fu.on_depth(DepthSample(t=t, z=0.80))
+    assert fu.on_depth(DepthSample(t=t + 0.1, z=0.79))
+    assert fu._depth_refused_since is None
+
+
+def test_depth_outliers_both_ways_are_not_a_move():
+    # depth_spikes' +-1 m at probability 1: a long same-sign run agrees, but the run has
+    # disagreed before: nothing taken
+    fu = WallEstimator()
+    fu.on_depth(DepthSample(t=0.0, z=0.75))
+    signs = [1, -1] + [1] * 30
+    for i, sg in enumerate(signs):
+        assert not fu.on_depth(DepthSample(t=0.1 * (i + 1), z=0.75 + sg))
+
+
+def test_depth_that_moved_and_stayed_is_taken_with_its_samples_named():
+    fu = WallEstimator()
+    fu.on_depth(DepthSample(t=0.0, z=0.75))
+    taken = [fu.on_depth(DepthSample(t=0.1 * (i + 1), z=1.25 + 0.01 * (i % 2)))
+             for i in range(12)]
+    assert taken == [False] * 10 + [True, True]
+    assert fu.depth_jumps == 1
+    assert fu.last_depth_refusal == ("depth moved +0.50 m and stayed for 1.0 s: taken (11 "
+                                     "refused samples agreeing with each other)")
+
+
+def test_depth_garbage_fails_safe_instead_of_a_metre_of_heave():
+    # the review's depth_garbage: every depth sample +-1 m off (p 1) from 10 s; before: the
+    # depth error 1.03 m in SERVOING, no mode change. Now the refused samples do not keep the
+    # depth fresh: the watchdog's FAILSAFE names it, the depth never taken wrong
+    faults = [{"kind": "depth_spikes", "start_s": 10.0, "duration_s": 10.0,
+               "probability": 1.0, "magnitude_m": 1.0}]
+    eng, sim, _, dz, ticks = fly(16.0, faults=faults, sc=parse_scenario(
+        BUILTINS["paper-calm"], "paper-calm", "test"))
+    assert dz < 0.1
+    assert eng.mode == FAILSAFE and "depth" in eng.mode_reason
+    assert not sim.contacts
+
+
+def test_refused_depth_samples_do_not_keep_the_depth_fresh():
+    # the review's probe_depth_nan: only NaN depths from 10 s (before: 20 s never stale)
+    def change(eng, samples):
+        return [DepthSample(s.t, math.nan) if type(s) is DepthSample and s.t >= 10.0 else s
+                for s in samples]
+    eng, _, _, _, ticks = fly(12.0, change)
+    assert eng.mode == FAILSAFE and "depth" in eng.mode_reason
+    first = [m for m, _ in ticks].index(FAILSAFE) * eng.config.period_s
+    assert 10.9 < first < 11.5, first
