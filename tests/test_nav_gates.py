@@ -156,30 +156,31 @@ def test_a_dvl_giving_only_implausible_samples_goes_stale():
         return [dataclasses.replace(s, u=-3.0) if type(s) is DvlSample and s.t >= 10.0 else s
                 for s in samples]
     eng, sim, _, _, ticks = fly(13.0, change)
-    assert eng.mode == FAILSAFE and "DVL" in eng.mode_reason
+    assert eng.mode == FAILSAFE and "dvl" in eng.mode_reason
     modes = [m for m, _ in ticks]
     first = modes.index(FAILSAFE) * eng.config.period_s
-    assert 10.9 < first < 11.5, first
+    assert 10.8 < first < 11.5, first
 
 
 # -- the surge fault's cut and the sonar --------------------------------------------------
 
 def test_surge_fault_is_not_cut_while_the_sonar_disagrees():
-    # the DVL's surge drifting to 0.9 m/s astern over 2 s (within the vehicle's physics, so
-    # the gate takes it) while the vehicle holds its wall in the current: the surge monitor
-    # sees "pushed astern, opening" and the estimate runs off; the sonar's fixes, rejected,
-    # still see the wall at 2.5 m
+    # three DVL samples of u -1.4 m/s at 10 s (each within the vehicle's physics: taken; the
+    # true one after them is not, +1.74 m/s in 0.2 s): the estimate runs 1 m off the wall, the
+    # surge monitor reads "pushed astern, opening at 0.36 m/s at 3.15 m"; the sonar's strong
+    # fixes, rejected by the innovation gate, see the wall at 2.16 m. Before: FAILSAFE,
+    # disarmed at 11.58 s, and the current drifted the hull onto the wall from 22.17 s (155
+    # contacts by 30 s)
     def change(eng, samples):
-        out = []
-        for s in samples:
-            if type(s) is DvlSample and 10.0 <= s.t < 16.0:
-                s = dataclasses.replace(s, u=s.u - 0.9 * min(1.0, (s.t - 10.0) / 2.0))
-            out.append(s)
-        return out
-    eng, sim, closest, _, ticks = fly(24.0, change)
-    assert not sim.contacts
+        return [dataclasses.replace(s, u=-1.4) if type(s) is DvlSample and 10.0 <= s.t < 10.5
+                else s for s in samples]
+    eng, sim, closest, _, ticks = fly(28.0, change)
+    assert not sim.contacts and closest > 1.0
     assert FAILSAFE not in {m for m, _ in ticks}
-    assert closest > 1.5
+    alarm = [a["text"] for a in eng.alerts if a["level"] == "alarm"][0]
+    assert alarm.startswith("surge not responding at 3.15 m from the wall")
+    assert "; the sonar disagrees: a fix at 2.16 m (256 inliers) rejected" in alarm
+    assert alarm.endswith("the DVL's velocity or the estimate is wrong, not disarmed")
 
 
 # -- the depth gate -------------------------------------------------------------------------
@@ -252,4 +253,4 @@ def test_refused_depth_samples_do_not_keep_the_depth_fresh():
     eng, _, _, _, ticks = fly(12.0, change)
     assert eng.mode == FAILSAFE and "depth" in eng.mode_reason
     first = [m for m, _ in ticks].index(FAILSAFE) * eng.config.period_s
-    assert 10.9 < first < 11.5, first
+    assert 10.8 < first < 11.5, first

@@ -25,21 +25,23 @@ _NO_NU = (math.nan,) * 6
 SONAR_AGREES_S = 1.0
 
 
-def sonar_disagrees(e, s: Situation, clear_m: float) -> str | None:
-    """Before the surge fault cuts the thrust on the estimate's word (clear of the wall at
-    ``clear_m`` or more, opening: the DVL's velocity), the sonar must not disagree: the
-    newest fix, captured within :data:`SONAR_AGREES_S`, rejected by the innovation gate
-    (the estimate and the sonar disagree) with the wall nearer than ``clear_m``. A DVL sample
-    gone wrong moves the estimate and feeds the monitor alike ("pushed astern, opening"),
-    while the sonar still sees the wall where it is. Returns why the sonar disagrees, None
-    when it does not (or has no fresh fix: the monitor's word stands, as before)."""
+def sonar_disagrees(e, s: Situation) -> str | None:
+    """Before the surge fault cuts the thrust on the estimate's word (clear of the wall,
+    opening: the DVL's velocity), the sonar must not disagree: the newest fix, captured
+    within :data:`SONAR_AGREES_S`, strong (twice the detector's ``min_inliers``) and rejected
+    by the innovation gate, says the estimate is not where the wall is. A DVL sample gone
+    wrong moves the estimate and feeds the monitor alike ("pushed astern, opening"), while
+    the sonar still sees the wall where it is. Returns why the sonar disagrees; None when it
+    does not (its fixes accepted: the estimate's distance and its rate agree with them) or
+    has no fresh strong fix (the monitor's word stands, as before)."""
     fix = e.last_fix
     if (fix is None or fix.accepted or not math.isfinite(fix.x) or not math.isfinite(fix.t)
-            or s.t - fix.t > SONAR_AGREES_S or fix.x >= clear_m):
+            or s.t - fix.t > SONAR_AGREES_S
+            or fix.inliers < 2 * e.detector.config.min_inliers):
         return None
-    return (f"the sonar disagrees: a fix at {fix.x:.2f} m ({fix.inliers} inliers, rejected: "
-            f"{fix.reason}) against the estimate's {s.est.x:.2f} m; the DVL's velocity or the "
-            f"estimate is wrong: not disarmed")
+    return (f"the sonar disagrees: a fix at {fix.x:.2f} m ({fix.inliers} inliers) rejected "
+            f"against the estimate's {s.est.x:.2f} m ({fix.reason}): the DVL's velocity or "
+            f"the estimate is wrong, not disarmed")
 
 
 class Evasion:
@@ -162,7 +164,7 @@ def surge_pushed_astern(e, s: Situation) -> str | None:
     if s.surge_event != "fault" or not _pushed_astern(e, s):   # (no fault: the tick's rule)
         return None
     m = e.surge_monitor
-    why = sonar_disagrees(e, s, e.config.min_standoff_m + TOO_NEAR_HYSTERESIS_M)
+    why = sonar_disagrees(e, s)
     return (f"surge not responding at {s.est.x:.2f} m from the wall: {m.summary()} "
             f"for {m.config.detect_s:g} s; about {m.command_N + m.residual_N:+.0f} N astern"
             + (f"; {why}" if why is not None else ""))
@@ -177,7 +179,7 @@ def surge_pushed_astern_clear_of_wall(e, s: Situation) -> str | None:
     x, cfg, m = s.est.x, e.config, e.surge_monitor
     clear = cfg.min_standoff_m + TOO_NEAR_HYSTERESIS_M
     if not (_pushed_astern(e, s) and math.isfinite(x) and x >= clear) \
-            or sonar_disagrees(e, s, clear) is not None:   # (then the alarm's row says so)
+            or sonar_disagrees(e, s) is not None:   # (then the alarm's row says so)
         return None
     return (f"surge not responding (pushed astern against X {m.command_N:+.0f} N); opening at "
             f"{-m.closing_mps:.2f} m/s at {x:.2f} m from the wall: disarmed")
@@ -238,7 +240,7 @@ def evasion_clear_of_wall(e, s: Situation) -> str | None:
     m, cfg, x = e.surge_monitor, e.config, s.est.x
     clear = max(e.follower.setpoint.x_d, cfg.min_standoff_m + TOO_NEAR_HYSTERESIS_M)
     if (math.isfinite(x) and x >= clear and m.closing_mps <= -m.config.closing_min_mps
-            and sonar_disagrees(e, s, clear) is None):
+            and sonar_disagrees(e, s) is None):
         return (f"surge not responding for {s.t - ev.since:.1f} s; clear of the wall at {x:.2f} m "
                 f"(>= {clear:g} m), opening at {-m.closing_mps:.2f} m/s: disarmed")
     return None
