@@ -159,7 +159,7 @@ def test_a_dvl_giving_only_implausible_samples_goes_stale():
     assert eng.mode == FAILSAFE and "dvl" in eng.mode_reason
     modes = [m for m, _ in ticks]
     first = modes.index(FAILSAFE) * eng.config.period_s
-    assert 10.8 < first < 11.5, first
+    assert 10.7 < first < 11.2, first   # (the last sample taken at 9.8 s; stale after 1 s)
 
 
 # -- the surge fault's cut and the sonar --------------------------------------------------
