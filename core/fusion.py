@@ -756,7 +756,9 @@ def depth_gate(st, t: float, z: float, gate_m: float, rate_max_mps: float) -> in
     return DEPTH_OUTSIDE
 
 
-_intake_dvl, _intake_gyro = intake_dvl.py_func, intake_gyro.py_func
+# (the DVL's intake is called compiled from Python too: its physics gate, dvl_plausible, is a
+# compiled call inside it)
+_intake_gyro = intake_gyro.py_func
 _intake_attitude, _depth_gate = intake_attitude.py_func, depth_gate.py_func
 
 
@@ -986,13 +988,14 @@ class WallEstimator:
         Returns
         -------
         bool
-            Whether it was taken; a valid sample refused by the physics gate is counted
-            (``dvl_refused``) and ``last_dvl_refusal`` says why.
+            Whether it was taken; a valid finite sample refused by the physics gate is
+            counted (``dvl_refused``) and ``last_dvl_refusal`` says why (a non-finite one is
+            dropped as a lost lock, as before the gate).
         """
         if intake_dvl(self._st, s.t, s.u, s.v, s.w, s.valid):
             self._dvl_s = s   # (the _dvl descriptor's; its floats stored by intake_dvl)
             return True
-        if s.valid:
+        if s.valid and math.isfinite(s.u) and math.isfinite(s.v) and math.isfinite(s.w):
             self.dvl_refused += 1
             self.last_dvl_refusal = self._dvl_refusal(s)
         return False
@@ -1000,8 +1003,6 @@ class WallEstimator:
     def _dvl_refusal(self, s: DvlSample) -> str:
         """Why :func:`dvl_plausible` refused the valid sample ``s``."""
         st, vel = self._st, (s.u, s.v, s.w)
-        if not all(math.isfinite(c) for c in vel):
-            return f"DVL velocity ({s.u!r}, {s.v!r}, {s.w!r}) m/s is not a number: refused"
         last = self._dvl_s if st[_HAS_DVL] != 0.0 else None
         dt = max(s.t - last.t, 0.0) if last is not None else 0.0
         for i, (axis, c) in enumerate(zip("uvw", vel)):

@@ -128,10 +128,12 @@ def test_without_bounds_the_estimator_takes_any_finite_sample():
 
 @pytest.mark.parametrize("u", [-12.0, -5.0, -2.0])
 def test_one_dvl_spike_in_a_current_gives_no_failsafe_and_no_contact(u):
-    # before (e716f5a), -12 m/s at 10 s: FAILSAFE "surge not responding (pushed astern ...);
-    # opening at 0.9 m/s at 4.3 m from the wall: disarmed" at 11.6 s (true x 2 m), the hull on
-    # the wall from 21 s (run to 100 s: 352 contacts); -5 m/s: every fix rejected, parked at
-    # 1.56 m for x_d 2.5 m; -2 m/s is within the speed bound: the acceleration's refuses it
+    # -2 m/s is within the speed bound: the acceleration bound refuses it. Fails without the
+    # gate (this flight, bounds unset): -12 m/s: 40 fixes rejected, LOST WALL at 12.5 s, the
+    # sonar 0.03 m from the wall; -5: LOST WALL at 13.0 s, 1.48 m; -2: LOST WALL 13.0-22.7 s.
+    # The review's flight (the spike at 60 s, to 100 s): FAILSAFE "surge not responding
+    # (pushed astern ...); opening at 0.90 m/s at 4.33 m from the wall: disarmed" at 61.6 s
+    # (true x 1.97 m), 352 hull contacts from 70.7 s
     eng, sim, closest, _, ticks = fly(30.0, dvl_spike(u, 10.0))
     assert not sim.contacts
     assert {m for m, _ in ticks[int(12.0 / eng.config.period_s):]} == {"SERVOING"}

@@ -190,8 +190,7 @@ class Engine(ModeLadder, ControlLaws, Perception, LostWall, Evasion, Ident, Watc
         self._report_link: Any = None
         self._report_to: Callable | None = None
         self._depth_alert_t = -math.inf  # refused depth samples are reported every 10 s at most
-        # (the DVL's: the last report's time, the last sample taken before the last refusal)
-        self._dvl_alert_t, self._dvl_alert_of = -math.inf, None
+        self._dvl_alert_t = -math.inf    # and the DVL's physics gate's refusals likewise
 
     def _reset_situation(self) -> None:
         """The corner, wall-end and lost-wall logic start over, the failsafe unlatched (arming
@@ -221,15 +220,13 @@ class Engine(ModeLadder, ControlLaws, Perception, LostWall, Evasion, Ident, Watc
                                 f"({self.fusion.depth_refused} so far)")
 
     def _dvl_refused(self, t: float) -> None:
-        """Report the DVL's physics gate's refusals: the first of a run (the sample before it
-        taken) and every 10 s at most after it (``fu.last_dvl_refusal`` names the figures)."""
-        fu = self.fusion
-        taken = fu._dvl.t if fu._dvl is not None else None   # (the last sample taken)
-        if t - self._dvl_alert_t >= 10.0 or taken != self._dvl_alert_of:
+        """Report the DVL's physics gate's refusals, every 10 s at most
+        (``fusion.last_dvl_refusal`` names the figures)."""
+        if t - self._dvl_alert_t >= 10.0:
             self._dvl_alert_t = t
+            fu = self.fusion
             self._alert("warning", f"{fu.last_dvl_refusal} ({fu.dvl_refused} so far): held "
                                    f"as a lost ping")
-        self._dvl_alert_of = taken
 
     @property
     def armed(self) -> bool:
@@ -295,9 +292,10 @@ class Engine(ModeLadder, ControlLaws, Perception, LostWall, Evasion, Ident, Watc
                 n_att += 1
             elif typ is DvlSample:
                 n_dvl += 1
+                refused = fu.dvl_refused
                 if fu.on_dvl(s):   # (only a sample taken refreshes the DVL's age)
                     nav_t["dvl"] = s.t
-                elif s.valid:
+                elif fu.dvl_refused != refused:
                     self._dvl_refused(t)
             elif typ is DepthSample:
                 jumps = fu.depth_jumps

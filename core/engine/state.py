@@ -97,8 +97,6 @@ NOT_STATE: dict[str, dict[str, tuple[str, str]]] = {
         "_report_to": (CONFIG, "wiring: that link's report method, or None"),
         "_dvl_alert_t": (EPHEMERAL, "when the DVL's physics gate last alerted (its alerts' "
                                     "rate only; a key added after STATE_VERSION 3's recordings)"),
-        "_dvl_alert_of": (EPHEMERAL, "the DVL sample taken before its gate's last refusal "
-                                     "(whether a refusal begins a run: alerts only)"),
         "_report_error": (EPHEMERAL, "the last failure of the link's report (display)"),
         "_journal_t": (EPHEMERAL, "within a tick only: its time for the law to take it into "
                                   "the tuning journal (NaN between ticks, and once the law "
