@@ -696,9 +696,9 @@ def intake_dvl(st, t: float, u: float, v: float, w: float, valid: bool) -> bool:
     """A DVL sample (time s, body velocity m/s, bottom lock): taken when valid with a velocity
     the vehicle can have (:func:`dvl_plausible`; the bottom lock's loss cleared); else, when
     invalid (or not finite), the first after a valid one starts the hold timer
-    (``_DVL_LOST_T``). A valid finite sample refused by the physics gate is a dropout: the last taken one is held as through a
-    lost ping (its age grows: ``dvl_hold_s``, the navigation watchdog). Returns whether it was
-    taken."""
+    (``_DVL_LOST_T``). A valid finite sample refused by the physics gate is a dropout: the
+    last one taken is held as through a lost ping (its age grows: ``dvl_hold_s``, the
+    navigation watchdog). Returns whether it was taken."""
     if valid and dvl_plausible(st, t, u, v, w):
         st[_HAS_DVL], st[_DVL_T], st[_DU], st[_DV], st[_DW] = 1.0, t, u, v, w
         st[_DVL_LOST] = 0.0
@@ -1011,7 +1011,8 @@ class WallEstimator:
                 return (f"DVL sample {axis} {c:+.2f} m/s refused: beyond the vehicle's "
                         f"{vmax:.2f} m/s (its terminal speed with a margin, and the current)")
             if last is not None:
-                dv, allowed = c - (last.u, last.v, last.w)[i], st[_DVL_AMAX_U + i] * dt + st[_DVL_DV_NOISE]
+                dv = c - (last.u, last.v, last.w)[i]
+                allowed = st[_DVL_AMAX_U + i] * dt + st[_DVL_DV_NOISE]
                 if abs(dv) > allowed:
                     return (f"DVL sample {axis} {c:+.2f} m/s refused: {dv:+.2f} m/s from the last "
                             f"taken {dt:.2f} s before; the vehicle changes it by {allowed:.2f} m/s "
@@ -1085,7 +1086,7 @@ class WallEstimator:
         """A finite depth sample within a run of refusals (``_depth_refused_since``: the run's
         first refusal ``t0``, the start of its agreeing samples ``ta`` (NaN: they disagreed),
         the last refused sample's time and depth, the agreeing samples' count; a float alone
-        from a recording of before: ``t0``). The gate no longer widens with the time since the
+        in a recording of before: ``t0``). The gate no longer widens with the time since the
         last accepted sample (a sensor giving only outliers would else have one taken as soon
         as the vehicle could have moved so far): taken within the gate as it stood at ``t0``
         (a spike's or a short burst's end; once the run is ``depth_reacquire_s`` old, only with
@@ -1095,13 +1096,14 @@ class WallEstimator:
         One sample that disagrees ends the re-acquisition for this run: outliers both ways
         are not a move, and only the gate at ``t0`` takes a depth again (the depth's age grows
         meanwhile: the navigation watchdog's)."""
-        if not isinstance(run, tuple):   # (a recording of before: the run's first refusal)
-            run = (float(run), math.nan, math.nan, math.nan, 0)
-        t0, ta, tp, zp, n = run
         t, z = float(s.t), float(s.z)
+        if not isinstance(run, tuple):   # (a recording of before: the run's first refusal;
+            run = (float(run), t, t, z, 0)   # its agreeing samples counted from this one)
+        t0, ta, tp, zp, n = run
         allowed = self._depth_gate_at(t0)
         dt = t - tp
-        agrees = abs(z - zp) <= self.depth_gate_m + self.depth_rate_max_mps * (dt if dt > 0.0 else 0.0)
+        agrees = abs(z - zp) <= (self.depth_gate_m
+                                 + self.depth_rate_max_mps * (dt if dt > 0.0 else 0.0))
         if abs(z - self._depth_s.z) <= allowed and (t - t0 < self.depth_reacquire_s or agrees):
             self._depth = s
             self._depth_refused_since = None
