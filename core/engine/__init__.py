@@ -43,6 +43,7 @@ from core.actuator_monitor import SurgeResponseMonitor, surge_step_sonar
 from core.control import SATURATION_FLAGS, NominalModel, WallFollower, thrust_sent
 from core.detect import WallDetector, WallFix, WallLine
 from core.fusion import ConsistencyMonitor, Estimate, WallEstimator
+from core.limits import vehicle_velocity_bounds
 from core.link import Link
 from core.messages import (AttitudeSample, AutopilotState, AutopilotText, DepthSample, DeviceRefusal,
                            DvlSample, GyroSample, SonarBeam, SonarDetection, SonarFrame)
@@ -124,6 +125,8 @@ class Engine(ModeLadder, ControlLaws, Perception, LostWall, Evasion, Ident, Watc
         # autopilot's MEMS yaw rate is noisier than a fibre-optic gyro); a simulated link has none
         noise = getattr(link, "fusion_noise", None)
         self.fusion = WallEstimator(cfg.lever_arm, **(noise if isinstance(noise, dict) else {}))
+        # the DVL's samples bounded by the vehicle's physics, not only the data sheet's
+        self.fusion.set_vehicle_bounds(*vehicle_velocity_bounds(self.model))
         #: a scanning sonar's sector, beams and sweeps (core.engine.scanning)
         self._scan_init()
         self._defaults = (cfg.setpoint, cfg.gains, cfg.detector)
@@ -188,6 +191,7 @@ class Engine(ModeLadder, ControlLaws, Perception, LostWall, Evasion, Ident, Watc
         self._report_link: Any = None
         self._report_to: Callable | None = None
         self._depth_alert_t = -math.inf  # refused depth samples are reported every 10 s at most
+        self._dvl_alert_t = -math.inf    # and the DVL's physics gate's refusals likewise
 
     def _reset_situation(self) -> None:
         """The corner, wall-end and lost-wall logic start over, the failsafe unlatched (arming
@@ -219,6 +223,15 @@ class Engine(ModeLadder, ControlLaws, Perception, LostWall, Evasion, Ident, Watc
             self._depth_alert_t = t
             self._alert("info", f"{self.fusion.last_depth_refusal} "
                                 f"({self.fusion.depth_refused} so far)")
+
+    def _dvl_refused(self, t: float) -> None:
+        """Report the DVL's physics gate's refusals, every 10 s at most
+        (``fusion.last_dvl_refusal`` names the figures)."""
+        if t - self._dvl_alert_t >= 10.0:
+            self._dvl_alert_t = t
+            fu = self.fusion
+            self._alert("warning", f"{fu.last_dvl_refusal} ({fu.dvl_refused} so far): held "
+                                   f"as a lost ping")
 
     @property
     def armed(self) -> bool:
@@ -283,15 +296,19 @@ class Engine(ModeLadder, ControlLaws, Perception, LostWall, Evasion, Ident, Watc
                 fu.on_attitude(s)
                 n_att += 1
             elif typ is DvlSample:
-                fu.on_dvl(s)
                 n_dvl += 1
-                if s.valid:
+                refused = fu.dvl_refused
+                if fu.on_dvl(s):   # (only a sample taken refreshes the DVL's age)
                     nav_t["dvl"] = s.t
+                elif fu.dvl_refused != refused:
+                    self._dvl_refused(t)
             elif typ is DepthSample:
                 jumps = fu.depth_jumps
+                n_depth += 1
                 if not fu.on_depth(s) or fu.depth_jumps != jumps:
                     self._depth_refused(t, fu.depth_jumps != jumps)
-                n_depth += 1
+                    if fu.depth_jumps == jumps:
+                        continue   # (refused: the depth's age grows)
                 nav_t["depth"] = s.t
             elif typ is SonarFrame or typ is SonarDetection:  # a detection: fix fidelity (sim)
                 if frames:
