@@ -59,8 +59,8 @@ import numpy as np
 from numba import njit
 
 from core.clock import run_lockstep as run_per_tick
-from core.engine.stretch import (BREAK_FIX, BREAK_HEALTH, K_T, fix_due_nb, quiet_tick_nb,
-                                 stretch_enabled)
+from core.engine.stretch import (BREAK_FIX, BREAK_HEALTH, K_N_SONAR, K_T, fix_due_nb,
+                                 quiet_tick_nb, stretch_enabled)
 from core.link import make_safe
 from core.recording.stretch_tap import NO_TAP, tap_tick_nb
 from core.sample_rows import ROW_COLUMNS
@@ -173,22 +173,30 @@ def _record(r, t, rec, sp, state):  # pragma: no cover - compiled
 
 
 @njit(cache=True)
-def stretch_loop_nb(sk, ek, rows, bound, tau, rec, sp, recs, out, tap):  # pragma: no cover - compiled
+def stretch_loop_nb(sk, ek, rows, bound, tau, rec, sp, recs, out, tap, m0):  # pragma: no cover - compiled
     """A stretch's ticks, at most ``bound``: per tick the simulator's period (``sim_tick_nb``),
     the engine's quiet tick from its rows (``quiet_tick_nb``) and its command (``send_tau_nb``),
     and the run's record of the tick into ``recs[j]`` (:func:`_record`: the simulator's state
     from its kit's buffer ``sk[SK_BUF][0:12]``) and, in a recorded run, the recorder's
     (``tap``: core.recording.stretch_tap.tap_tick_nb; ``NO_TAP`` keeps nothing). Stops at the first code (``out``: :data:`OUT_TICKS`,
     :data:`OUT_CODE`, :data:`OUT_ROWS`). One call a stretch: numba calls the kits' compiled
-    functions directly, their tuples of arrays unboxed once."""
+    functions directly, their tuples of arrays unboxed once.
+
+    ``m0`` >= 0: the first tick is the one an event broke (:func:`_event_work` found it
+    quiet), its period done and its rows ``rows[:m0]``: its quiet tick goes on from where it
+    broke (the engine's kit says where: ``K_RESUME``), then its command and record as any
+    tick's; -1: every tick from its period."""
     buf = sk[SK_BUF]
     for j in range(bound):
-        m = sim_tick_nb(sk, rows)
-        if m < 0:
-            out[0], out[1], out[2] = j, m, 0
-            return
-        if kit_detection_nb(sk).shape[0]:   # (a detection delivered: BREAK_FIX after the law)
-            fix_due_nb(ek)
+        if j == 0 and m0 >= 0:
+            m = m0
+        else:
+            m = sim_tick_nb(sk, rows)
+            if m < 0:
+                out[0], out[1], out[2] = j, m, 0
+                return
+            if kit_detection_nb(sk).shape[0]:   # (a detection delivered: BREAK_FIX after the law)
+                fix_due_nb(ek)
         t = kit_time_nb(sk)
         c = quiet_tick_nb(ek, rows, m, t, tau, rec)
         if c != 0:
@@ -205,7 +213,7 @@ def stretch_loop_nb(sk, ek, rows, bound, tau, rec, sp, recs, out, tap):  # pragm
 
 def _python_loop(kits: _Kits, sk: Any, ek: Any, rows: np.ndarray, bound: int, tau: np.ndarray,
                  rec: np.ndarray, sp: np.ndarray, recs: np.ndarray, out: np.ndarray,
-                 state: np.ndarray, tap: tuple = NO_TAP) -> None:
+                 state: np.ndarray, tap: tuple = NO_TAP, m0: int = -1) -> None:
     """:func:`stretch_loop_nb`'s loop in Python over the kits' calls (a kit of Python
     functions: tests/test_stretch_run.py)."""
     sim_tick_nb, quiet_tick_nb, send_tau_nb, now = (kits.sim_tick_nb, kits.quiet_tick_nb,
@@ -213,12 +221,15 @@ def _python_loop(kits: _Kits, sk: Any, ek: Any, rows: np.ndarray, bound: int, ta
     delivered, fix_due = kits.kit_detection_nb, kits.fix_due_nb
     record = _record.py_func
     for j in range(bound):
-        m = sim_tick_nb(sk, rows)
-        if m < 0:
-            out[:3] = (j, m, 0)
-            return
-        if delivered is not None and delivered(sk).shape[0]:
-            fix_due(ek)
+        if j == 0 and m0 >= 0:
+            m = m0
+        else:
+            m = sim_tick_nb(sk, rows)
+            if m < 0:
+                out[:3] = (j, m, 0)
+                return
+            if delivered is not None and delivered(sk).shape[0]:
+                fix_due(ek)
         t = now(sk)
         c = quiet_tick_nb(ek, rows, m, t, tau, rec)
         if c:
@@ -240,31 +251,54 @@ def _python_loop(kits: _Kits, sk: Any, ek: Any, rows: np.ndarray, bound: int, ta
 EV_ON, EV_REFUSED, EV_PYTHON = range(3)
 
 
-def _event_tick(engine: Any, link: Any, kits: _Kits, sk: Any, ek: Any, code: int,
-                rows: np.ndarray, m: int, tau: np.ndarray, rec: np.ndarray, sp: np.ndarray,
-                r: np.ndarray, state: np.ndarray) -> tuple:
-    """A stretch's tick the engine's kit broke at an event the kits go on through: its 4 Hz
-    link-health check (``BREAK_HEALTH``) or a sonar detection the simulator's kit delivered
-    in its period (``BREAK_FIX``). The detection is taken from the simulator's kit
-    (``Simulator.stretch_detection``: the object the per-tick poll hands over) and the link's
-    counts brought up to date with the kit going on (``SimLink.count_now``: the kit's log
-    counted, the simulator's tick counter the kit's, as the check reads them); then the
-    event's work alone in Python (``Engine.stretch_health``, ``Engine.stretch_fix``; a health
-    check's tick that also delivered goes on to its fix); when it is quiet, the quiet tick
-    again on the same rows and time (it goes on compiled from where it broke), its record
-    written into ``r`` (:func:`_record`) and its command sent into the same simulator kit
-    (:func:`send_tau_nb`): both kits kept, no ``Engine.end_stretch``, no Python object made
-    but the fix's. (A recorded run: the tick's record from the engine's objects,
-    ``StretchTap.tick_of``.)
+def _event_work(engine: Any, link: Any, kits: _Kits, sk: Any, ek: Any, code: int,
+                rows: np.ndarray, m: int) -> tuple:
+    """The work of a stretch's tick the engine's kit broke at an event the kits go on
+    through: its 4 Hz link-health check (``BREAK_HEALTH``) or a sonar detection the
+    simulator's kit delivered in its period (``BREAK_FIX``). The detection is taken from the
+    simulator's kit (``Simulator.stretch_detection``: the object the per-tick poll hands over;
+    asked only when the tick's intake counted one, ``K_N_SONAR``) and the link's counts
+    brought up to date with the kit going on (``SimLink.count_now``: the kit's log counted,
+    the simulator's tick counter the kit's, as the check reads them); then the event's work
+    alone in Python (``Engine.stretch_health``, ``Engine.stretch_fix``). When it is quiet the
+    caller goes on with the same tick compiled from where it broke (:func:`stretch_loop_nb`'s
+    ``m0``: its command sent into the same simulator kit, its record written): both kits
+    kept, no ``Engine.end_stretch``, no Python object made but the fix's.
 
-    Not quiet, the engine finishes the tick in Python, its command through ``link.send_tau``
+    Not quiet, the engine finished the tick in Python, its command through ``link.send_tau``
     with the simulator's kit not yet ended: the same as after ``SimLink.note_stretch``, since
     the command waits in the simulator's command array either way (``Simulator.set_tau`` and
     :func:`send_tau_nb` hold it by one rule, ``hold_command_nb``), its time is the kit's
     (``count_now`` put the tick counter) and is counted after the kit's log (counted by
     ``count_now``), and the rest of what ``note_stretch`` puts back (the sensors' and the
     sonar's Python state, the contact flag) no part of the engine's tick reads; the kit is
-    ended right after it.
+    ended right after it (here).
+
+    Returns ``(quiet, det)``: whether the tick goes on compiled, and the tick's detection
+    (None: none delivered)."""
+    detection = kits.detection
+    det = (detection(sk) if detection is not None and ek[8][K_N_SONAR] != 0.0 else None)
+    link.count_now(sk)
+    if code == BREAK_HEALTH:
+        ok = (engine.stretch_health(rows, m, det) if det is not None
+              else engine.stretch_health(rows, m))
+    else:
+        ok = engine.stretch_fix(det, rows, m)
+    if not ok:
+        link.note_stretch(sk)
+    return ok, det
+
+
+def _event_tick(engine: Any, link: Any, kits: _Kits, sk: Any, ek: Any, code: int,
+                rows: np.ndarray, m: int, tau: np.ndarray, rec: np.ndarray, sp: np.ndarray,
+                r: np.ndarray, state: np.ndarray) -> tuple:
+    """A recorded run's stretch tick broken at its health check (:func:`_event_work`), gone
+    on with in Python: when the work is quiet, the quiet tick again on the same rows and
+    time (it goes on compiled from where it broke; a tick that delivered a detection too
+    goes on to its fix the same way), the tick's record from the engine's objects
+    (``StretchTap.tick_of``) and into ``r`` (:func:`_record`), its command sent into the same
+    simulator kit (:func:`send_tau_nb`). (An unrecorded run goes on in the compiled loop
+    itself: :func:`stretch_loop_nb`'s ``m0``.)
 
     Returns ``(outcome, fixed)``: :data:`EV_ON` (the stretch goes on); :data:`EV_REFUSED`
     (the kit refused the command: the tick's record written, its command the caller's to
@@ -272,19 +306,12 @@ def _event_tick(engine: Any, link: Any, kits: _Kits, sk: Any, ek: Any, code: int
     was not quiet and finished the tick in Python, or the resumed tick stopped at a later
     stage, ``Engine.finish_tick``: the simulator's kit ended, the stretch ends before the
     tick). ``fixed``: whether the tick's fix was taken inside the stretch."""
-    detection = kits.detection
-    det = detection(sk) if detection is not None else None
-    link.count_now(sk)
     fixed = False
     while True:
-        if code == BREAK_HEALTH:
-            ok = (engine.stretch_health(rows, m, det) if det is not None
-                  else engine.stretch_health(rows, m))
-        else:
-            ok, fixed = engine.stretch_fix(det, rows, m), True
+        ok, det = _event_work(engine, link, kits, sk, ek, code, rows, m)
         if not ok:
-            link.note_stretch(sk)
             return EV_PYTHON, False
+        fixed = fixed or code == BREAK_FIX
         t = float(ek[8][K_T])
         c = kits.quiet_tick_nb(ek, rows, m, t, tau, rec)
         if c == BREAK_FIX and not fixed:   # (the health check's tick delivered: its fix next)
@@ -295,10 +322,8 @@ def _event_tick(engine: Any, link: Any, kits: _Kits, sk: Any, ek: Any, code: int
             _finish(engine, c, rows, m, None if fixed else det)
             return EV_PYTHON, False
         break
-    tap = kits.tap
-    if tap is not None:   # (a recorded run: the tick's record from the engine's objects, its
-        engine.end_stretch()   # poll kept before the event's work: the kit stays the stretch's)
-        tap.tick_of(engine)
+    engine.end_stretch()   # (its poll kept before the event's work: the kit stays the stretch's)
+    kits.tap.tick_of(engine)
     _record.py_func(r, t, rec, sp, state)
     if kits.send_tau_nb(sk, tau) == 0:
         return EV_ON, fixed
@@ -431,18 +456,19 @@ def _run(engine: Any, link: Any, kits: _Kits, n: int, period: float,
             continue
         if loop is not None and not _LOOP_LOADED:   # (a call with no tick loads the loop)
             w0, c0 = time.perf_counter(), time.process_time()
-            loop(sk, ek, rows, 0, tau, rec, sp, recs, out, taps)
+            loop(sk, ek, rows, 0, tau, rec, sp, recs, out, taps, -1)
             _LOOP_LOADED.append(True)
             st.warm_s += time.perf_counter() - w0
             st.warm_cpu_s += time.process_time() - c0
         done = 0          # the stretch's ticks done, their records recs[:done]
         fixes = []        # the fixes taken in it (on_stretch's)
-        while True:       # (again after each event the kits go on through: _event_tick)
+        m0 = -1           # the rows of the tick an event broke, gone on with (-1: none)
+        while True:       # (again after each event the kits go on through: _event_work)
             if loop is not None:
-                loop(sk, ek, rows, bound - done, tau, rec, sp, recs[done:], out, taps)
+                loop(sk, ek, rows, bound - done, tau, rec, sp, recs[done:], out, taps, m0)
             else:
                 _python_loop(kits, sk, ek, rows, bound - done, tau, rec, sp, recs[done:], out,
-                             state, taps)
+                             state, taps, m0)
             j, code, m = out.tolist()
             done += j
             if tap is not None:   # a recorded run: the ticks' polls and records, the broken
@@ -454,12 +480,21 @@ def _run(engine: Any, link: Any, kits: _Kits, n: int, period: float,
                 break
             key = _EVENT_KEYS[code]
             breaks[key] = breaks.get(key, 0) + 1
+            if tap is None:   # the event's work; quiet, its tick goes on in the next call
+                if not _event_work(engine, link, kits, sk, ek, code, rows, m)[0]:
+                    sk = None     # (its kit ended)
+                    break
+                if code == BREAK_FIX:   # (the run checks the fix as on_tick would: its
+                    fixes.append((done, engine.last_fix, engine.fixes_accepted,   # tick's row,
+                                  engine.frame_id))                               # the counts)
+                m0 = m
+                continue
             ev, fixed = _event_tick(engine, link, kits, sk, ek, code, rows, m, tau, rec, sp,
                                     recs[done], state)
             if ev == EV_PYTHON:
                 sk = None         # (its kit ended)
                 break
-            if fixed:   # (the run checks the fix as on_tick would: its tick's row, the counts)
+            if fixed:
                 fixes.append((done, engine.last_fix, engine.fixes_accepted, engine.frame_id))
             done += 1
             if ev == EV_REFUSED:
