@@ -259,7 +259,8 @@ def _event_work(engine: Any, link: Any, kits: _Kits, sk: Any, ek: Any, code: int
     simulator's kit (``Simulator.stretch_detection``: the object the per-tick poll hands over;
     asked only when the tick's intake counted one, ``K_N_SONAR``) and the link's counts
     brought up to date with the kit going on (``SimLink.count_now``: the kit's log counted,
-    the simulator's tick counter the kit's, as the check reads them); then the event's work
+    the simulator's tick counter the kit's, as the check reads them; for a fix only when it
+    is not quiet, before its tick is finished in Python); then the event's work
     alone in Python (``Engine.stretch_health``, ``Engine.stretch_fix``). When it is quiet the
     caller goes on with the same tick compiled from where it broke (:func:`stretch_loop_nb`'s
     ``m0``: its command sent into the same simulator kit, its record written): both kits
@@ -278,12 +279,12 @@ def _event_work(engine: Any, link: Any, kits: _Kits, sk: Any, ek: Any, code: int
     (None: none delivered)."""
     detection = kits.detection
     det = (detection(sk) if detection is not None and ek[8][K_N_SONAR] != 0.0 else None)
-    link.count_now(sk)
     if code == BREAK_HEALTH:
+        link.count_now(sk)
         ok = (engine.stretch_health(rows, m, det) if det is not None
               else engine.stretch_health(rows, m))
-    else:
-        ok = engine.stretch_fix(det, rows, m)
+    else:   # (the counts only if the tick is finished in Python: the fix's work reads none)
+        ok = engine.stretch_fix(det, rows, m, lambda: link.count_now(sk))
     if not ok:
         link.note_stretch(sk)
     return ok, det

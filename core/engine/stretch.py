@@ -720,7 +720,7 @@ class Stretch:
         self._finish_from(BREAK_HEALTH, rows, m, t, c0, link_problem, _delivered(ke, det))
         return False
 
-    def stretch_fix(self, det, rows: np.ndarray, m: int) -> bool:
+    def stretch_fix(self, det, rows: np.ndarray, m: int, counts=None) -> bool:
         """A driver's :meth:`finish_tick` of a tick :func:`quiet_tick_nb` broke with
         :data:`BREAK_FIX` (a sonar detection delivered in it; its law's thrust made, in the
         kit, not yet sent): the detection ``det`` (the :class:`core.messages.SonarDetection`
@@ -748,6 +748,12 @@ class Stretch:
         rows : ndarray, shape (>= m, 8)
             The tick's rows, as given to :func:`quiet_tick_nb`.
         m : int
+        counts : callable or None
+            Called (no argument) before the tick is finished in Python, never when the fix is
+            quiet: a stretch driver's bringing the link's counts up to date with its kit
+            (``SimLink.count_now``), which the Python finish's send needs and the fix's own
+            work does not read (it reads no link figure but ``armed``). None: the driver
+            brought them up to date before the call.
 
         Returns
         -------
@@ -759,6 +765,8 @@ class Stretch:
         c0 = _perf_counter()
         frames = _delivered(ke, det)
         if len(frames) != 1 or type(frames[0]) is not SonarDetection or frames[0].others:
+            if counts is not None:
+                counts()
             self.end_stretch()
             self._finish_from(BREAK_FIX, rows, m, t, c0, None, frames)
             return False
@@ -773,6 +781,8 @@ class Stretch:
                 and self._kit_inputs_hold(calm)):
             ke[K_RESUME] = _RESUME_FIX
             return True
+        if counts is not None:
+            counts()
         self.end_stretch()   # (the fix processed: the rest of the tick after its frame)
         self._finish_from(BREAK_FIX, rows, m, t, c0, None, ())
         return False
