@@ -29,15 +29,16 @@ simulator's (``SimLink.stretch_bound``: a fault's next change; at image fidelity
 capture or delivery, which its Python renders and detects), the run's
 (``on_tick.stretch_room``: the schedule's next item, the block flush, the series' end),
 :data:`STRETCH_MAX` and the run's end. The events inside it do not end it; the kits go on
-through them (:func:`_event_tick`): the engine's compiled tick breaks at its 4 Hz health check
+through them (:func:`_event_work`): the engine's compiled tick breaks at its 4 Hz health check
 (``BREAK_HEALTH``, "engine 6", after its intake and estimate) and at a sonar detection the
 simulator's kit delivered in the period (``BREAK_FIX``, "engine 7", after its law: the
 fix-level sonar's capture and delivery are the kit's own, ``sim.simulator``), the simulator's
-kit's log is counted (``SimLink.count_now``: the link's counts up to date, the kit going on),
-the event's work is done in Python alone (``Engine.stretch_health``; ``Engine.stretch_fix`` on
+kit's log is counted (``SimLink.count_now``: the link's counts up to date, the kit going on;
+for a fix only when it is not quiet), the event's work is done in Python alone (``Engine.stretch_health``; ``Engine.stretch_fix`` on
 the detection the kit delivered, ``Simulator.stretch_detection``), and when it is quiet (no
-link problem; the fix taken with no alert, no mode change) the tick goes on compiled from there,
-its command sent into the same simulator kit: both kits kept. Not quiet: that tick is finished
+link problem; the fix taken with no alert, no mode change) the tick goes on compiled from there
+in the loop's next call (:func:`stretch_loop_nb`'s ``m0``; a recorded run's in Python,
+:func:`_event_tick`), its command sent into the same simulator kit: both kits kept. Not quiet: that tick is finished
 in Python and the stretch ends before it. The calm's end or a watch failing (``BREAK_CALM``, "engine 3") and the
 other stages end it too (``Engine.finish_tick``, the ladder on in Python). A stretch is used
 only where it is exact: the kits say None (an ident, an open tuning segment, ...) and a run
@@ -95,7 +96,7 @@ class StretchStats:
     stretch's tick a kit gave back, finished in Python). ``breaks`` counts those by the kit's
     code ("engine 3": core.engine.stretch.BREAK_CALM, the calm's end or a watch failing;
     "engine 6": BREAK_HEALTH, the 4 Hz health check, and "engine 7": BREAK_FIX, a sonar
-    detection delivered, each gone on through where quiet (:func:`_event_tick`); "engine 5":
+    detection delivered, each gone on through where quiet (:func:`_event_work`); "engine 5":
     BREAK_LAW, a saturated axis; "sim -1": sim.simulator.SIM_SONAR ...; "send": the command
     the simulator's send_tau_nb refused)."""
 
@@ -518,7 +519,7 @@ def _run(engine: Any, link: Any, kits: _Kits, n: int, period: float,
         if code == 0:
             continue
         if sk is None and 0 < code < SEND_BROKE:   # (its work, or a later stage, done in
-            if on_tick is not None:                # Python: _event_tick)
+            if on_tick is not None:                # Python: _event_work, _event_tick)
                 on_tick(engine)
             python["break"] = python.get("break", 0) + 1
             k += 1
