@@ -765,11 +765,7 @@ class Stretch:
         c0 = _perf_counter()
         frames = _delivered(ke, det)
         if len(frames) != 1 or type(frames[0]) is not SonarDetection or frames[0].others:
-            if counts is not None:
-                counts()
-            self.end_stretch()
-            self._finish_from(BREAK_FIX, rows, m, t, c0, None, frames)
-            return False
+            return self._fix_in_python(counts, rows, m, t, c0, frames)
         alerts, calm = self.alerts, self._kit_calm
         n_alerts, last_alert = len(alerts), (alerts[-1] if alerts else None)
         accepted, rejected = self.fixes_accepted, self.fixes_rejected
@@ -781,10 +777,17 @@ class Stretch:
                 and self._kit_inputs_hold(calm)):
             ke[K_RESUME] = _RESUME_FIX
             return True
+        return self._fix_in_python(counts, rows, m, t, c0, ())   # (the rest after its frame)
+
+    def _fix_in_python(self, counts, rows: np.ndarray, m: int, t: float, c0: float,
+                       frames: tuple) -> bool:
+        """:meth:`stretch_fix`'s tick not quiet: the driver's ``counts`` (if any), the
+        stretch's objects made and the tick finished in Python from after its law, its
+        ``frames`` (the detections not yet processed) processed after it. Returns False."""
         if counts is not None:
             counts()
-        self.end_stretch()   # (the fix processed: the rest of the tick after its frame)
-        self._finish_from(BREAK_FIX, rows, m, t, c0, None, ())
+        self.end_stretch()
+        self._finish_from(BREAK_FIX, rows, m, t, c0, None, frames)
         return False
 
     def _finish_from(self, code: int, rows: np.ndarray, m: int, t: float, c0: float,
