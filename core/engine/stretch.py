@@ -725,7 +725,7 @@ class Stretch:
         self._finish_from(BREAK_HEALTH, rows, m, t, c0, link_problem, _delivered(ke, det))
         return False
 
-    def stretch_fix(self, det, rows: np.ndarray, m: int) -> bool:
+    def stretch_fix(self, det, rows: np.ndarray, m: int, counts=None) -> bool:
         """A driver's :meth:`finish_tick` of a tick :func:`quiet_tick_nb` broke with
         :data:`BREAK_FIX` (a sonar detection delivered in it; its law's thrust made, in the
         kit, not yet sent): the detection ``det`` (the :class:`core.messages.SonarDetection`
@@ -753,6 +753,12 @@ class Stretch:
         rows : ndarray, shape (>= m, 8)
             The tick's rows, as given to :func:`quiet_tick_nb`.
         m : int
+        counts : callable or None
+            Called (no argument) before the tick is finished in Python, never when the fix is
+            quiet: a stretch driver's bringing the link's counts up to date with its kit
+            (``SimLink.count_now``), which the Python finish's send needs and the fix's own
+            work does not read (it reads no link figure but ``armed``). None: the driver
+            brought them up to date before the call.
 
         Returns
         -------
@@ -764,9 +770,7 @@ class Stretch:
         c0 = _perf_counter()
         frames = _delivered(ke, det)
         if len(frames) != 1 or type(frames[0]) is not SonarDetection or frames[0].others:
-            self.end_stretch()
-            self._finish_from(BREAK_FIX, rows, m, t, c0, None, frames)
-            return False
+            return self._fix_in_python(counts, rows, m, t, c0, frames)
         alerts, calm = self.alerts, self._kit_calm
         n_alerts, last_alert = len(alerts), (alerts[-1] if alerts else None)
         accepted, rejected = self.fixes_accepted, self.fixes_rejected
@@ -778,8 +782,17 @@ class Stretch:
                 and self._kit_inputs_hold(calm)):
             ke[K_RESUME] = _RESUME_FIX
             return True
-        self.end_stretch()   # (the fix processed: the rest of the tick after its frame)
-        self._finish_from(BREAK_FIX, rows, m, t, c0, None, ())
+        return self._fix_in_python(counts, rows, m, t, c0, ())   # (the rest after its frame)
+
+    def _fix_in_python(self, counts, rows: np.ndarray, m: int, t: float, c0: float,
+                       frames: tuple) -> bool:
+        """:meth:`stretch_fix`'s tick not quiet: the driver's ``counts`` (if any), the
+        stretch's objects made and the tick finished in Python from after its law, its
+        ``frames`` (the detections not yet processed) processed after it. Returns False."""
+        if counts is not None:
+            counts()
+        self.end_stretch()
+        self._finish_from(BREAK_FIX, rows, m, t, c0, None, frames)
         return False
 
     def _finish_from(self, code: int, rows: np.ndarray, m: int, t: float, c0: float,
