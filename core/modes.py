@@ -199,6 +199,9 @@ DISARMED, SEARCHING, SERVOING = Mode.DISARMED, Mode.SEARCHING, Mode.SERVOING
 WALL_END, CORNER, TOO_NEAR = Mode.WALL_END, Mode.CORNER, Mode.TOO_NEAR
 LOST_WALL, FAILSAFE, IDENT = Mode.LOST_WALL, Mode.FAILSAFE, Mode.IDENT
 MODES = tuple(Mode)
+#: the modes the ``arm`` command starts afresh from (its row in :data:`TRANSITIONS`); in every
+#: other one the core is already armed and ``arm`` is refused, nothing changed
+ARM_FROM = (DISARMED, FAILSAFE)
 WALL_MODES = tuple(m for m in Mode if MODE_PROPS[m].wall)        # steering on the wall (eqs. 7-8)
 IDENT_FROM = tuple(m for m in Mode if MODE_PROPS[m].ident_from)  # the modes IDENT may start from
 #: SS_MODE codes by mode string (core.drivers.mavlink)
@@ -365,8 +368,8 @@ TRANSITIONS: tuple[Transition, ...] = (
                when='the `disarm` command ("disarmed by operator")',
                does='zero thrust, the link disarmed; a latched FAILSAFE is left',
                sketch='disarm', frm_text='any mode', guard='_cmd_disarm'),
-    Transition((M.DISARMED, M.FAILSAFE), M.SEARCHING, 'command',
-               when='the `arm` command ("armed by operator"); out of a latched FAILSAFE refused while its cause (navigation stale, a link down) persists',
+    Transition(ARM_FROM, M.SEARCHING, 'command',
+               when='the `arm` command ("armed by operator"); out of a latched FAILSAFE refused while its cause (navigation stale, a link down) persists; in any other mode refused, nothing changed ("already armed in SERVOING: arm starts afresh only from DISARMED or FAILSAFE (disarm first); nothing changed": a new start mid-flight would drop the fusion\'s reference, the integrators and a surge evasion under way)',
                does='a new start: the fusion, the fix history, the integrators, the consistency and surge monitors, the corner / wall-end / lost-wall logic and the identification manoeuvre reset',
                sketch="arm (refused while a failsafe's cause persists)", frm_text='DISARMED, FAILSAFE (latched)', guard='_cmd_arm'),
     Transition(ALL, M.FAILSAFE, 'command',
@@ -390,19 +393,31 @@ TRANSITIONS: tuple[Transition, ...] = (
                does='zero thrust; a later heartbeat saying armed does not resume',
                sketch='the link disarmed', frm_text='any armed mode', guard='link_disarmed'),
     Transition((M.FAILSAFE,), M.FAILSAFE, 'latched',
-               when='a navigation or link problem while keeping clear of the wall: "... (failsafe action now zero thrust: no navigation to keep clear of the wall on)"',
-               does='zero thrust',
-               frm_text='FAILSAFE (lost wall, keeping clear)', to_text='FAILSAFE (zero thrust)',
-               guard='keeping_clear_without_navigation', enter='failsafe_zero_thrust'),
+               when='a navigation or link problem while keeping clear of the last known wall on dead reckoning: with a fresh sonar fix "... (failsafe action now keeping clear of the wall on the sonar ...)", else "... (failsafe action now zero thrust: no navigation to keep clear of the wall on)"',
+               does='keeping clear of the wall on the sonar as the navigation FAILSAFE does (below), or zero thrust until the sonar has a fix',
+               frm_text='FAILSAFE (lost wall, keeping clear)', to_text='FAILSAFE (on the sonar, or zero thrust)',
+               guard='keeping_clear_without_navigation', enter='failsafe_after_navigation_loss'),
+    Transition((M.FAILSAFE,), M.FAILSAFE, 'latched',
+               when='keeping clear on the sonar and no fix accepted for `lost_wall_timeout_s` (3 s), or the sonar\'s or the thrusters\' link disconnected: "no accepted sonar fix for 3.0 s and navigation stale: dvl 9.22 s old: zero thrust (nothing left to keep clear of the wall on; on the sonar again at its next fix)"',
+               does='an "alarm"; zero thrust, the integrators frozen',
+               frm_text='FAILSAFE (navigation, on the sonar)', to_text='FAILSAFE (zero thrust, waiting for the sonar)',
+               guard='sonar_gone_too', enter='failsafe_wait_for_sonar', level='alarm',
+               alert_text='FAILSAFE: {reason}'),
+    Transition((M.FAILSAFE,), M.FAILSAFE, 'latched',
+               when='zero thrust waiting for the sonar and a fix accepted within `lost_wall_timeout_s`, the sonar\'s and the thrusters\' links connected: "sonar fix again: keeping clear of the wall on the sonar ..."',
+               does='a "warning"; keeping clear of the wall on the sonar (as the navigation FAILSAFE, below)',
+               frm_text='FAILSAFE (zero thrust, waiting for the sonar)', to_text='FAILSAFE (navigation, on the sonar)',
+               guard='sonar_back', enter='failsafe_keep_clear_on_sonar', level='warning',
+               alert_text='FAILSAFE: {reason}'),
     Transition((M.FAILSAFE,), M.FAILSAFE, 'latched',
                when='`x - 2 sigma_x` of the dead-reckoned wall below the standoff + 0.5 m: "action zero: the last known wall may be 1.50 m away ...: holding off it on dead reckoning at 2.50 m"',
                does="an alarm; LOST WALL's hold-off from then on",
                frm_text='FAILSAFE (lost wall, action zero)', to_text='FAILSAFE (holding off)',
                guard='lost_wall_within_hold_off', enter='hold_off_lost_wall', level='alarm'),
     Transition(ALL, M.FAILSAFE, 'watchdog',
-               when='navigation stale (DVL, gyro or depth older than `nav_stale_timeout_s`, 1 s) or a link down for `link_down_timeout_s` (0.5 s)',
-               does='zero thrust, latched until `arm` or `disarm`',
-               sketch='nav stale 1 s / link down 0.5 s', frm_text='any armed mode',
+               when='navigation stale (DVL, gyro or depth older than `nav_stale_timeout_s`, 1 s) or a link down for `link_down_timeout_s` (0.5 s): "navigation stale: dvl 1.02 s old: keeping clear of the wall on the sonar (a fix 0.3 s old puts it 2.48 m away): holding off it at 2.50 m, zero thrust if the sonar goes too", or without a fresh fix "...: zero thrust (no accepted sonar fix for 4.1 s: nothing to keep clear of the wall on; on the sonar again at its next fix)"',
+               does='latched until `arm` or `disarm`. While the sonar has a fix accepted within `lost_wall_timeout_s` (3 s) and its and the thrusters\' links are connected, it **keeps clear of the wall on the sonar** (a current would set a vehicle with zero thrust onto the wall it still sees): eqs. 7-8 (the wall modes\' law and integrators) on the fused estimate, x and psi the fixes\' with the gyro between them, the DVL\'s velocity while it is live, holding `max(x_d, min_standoff_m + 0.5 m + 2 sigma_x)` (`core.control.hold_off_distance`), psi_d, no along-wall motion; the depth z_d while the depth sensor is live, else no depth error (the heave integrator\'s force held). Else zero thrust (the integrators frozen) until it has one',
+               sketch='nav stale 1 s / link down 0.5 s: keep clear on the sonar while it has fixes, else zero thrust', frm_text='any armed mode',
                guard='navigation_or_link_down', enter='latch_failsafe', settles=True),
     Transition(WALL, None, 'evasion',
                when='the surge monitor\'s fault the other way (commanded ahead, pushed astern): "surge not responding at 3.10 m from the wall: ... N astern"',

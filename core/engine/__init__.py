@@ -67,7 +67,7 @@ from core.engine.perception import Perception
 from core.engine.telemetry import Telemetry, _Stats
 from core.engine.scanning import Scanning
 from core.engine.stretch import Stretch
-from core.engine.watchdog import Watchdog
+from core.engine.watchdog import FLYING_KEEP_CLEAR, Watchdog
 
 #: today's public names of ``core.engine`` (every ``from core.engine import ...`` keeps working)
 __all__ = ["Engine", "CORNER", "DISARMED", "FAILSAFE", "IDENT", "IDENT_FROM", "LOST_WALL", "MODES",
@@ -404,11 +404,12 @@ class Engine(ModeLadder, ControlLaws, Perception, LostWall, Evasion, Ident, Watc
 
     def _thrust_is_on(self) -> bool:
         """Whether this tick's thrust is sent: the core armed (its operator and the link),
-        a mode that flies (not DISARMED, nor a FAILSAFE but the lost-wall "hold")."""
+        a mode that flies (not DISARMED, nor a FAILSAFE but one keeping clear of the wall:
+        the lost-wall "hold", the navigation one on the sonar, ``FLYING_KEEP_CLEAR``)."""
         ms = self.mode_state
         mode = ms.mode
         return False if (not (ms.operator_armed and self.link.armed) or mode == DISARMED or (
-            mode == FAILSAFE and ms.failsafe.keep_clear != "hold")) else True
+            mode == FAILSAFE and ms.failsafe.keep_clear not in FLYING_KEEP_CLEAR)) else True
 
     def _run_left_look(self, t: float, est: Estimate, tau: np.ndarray) -> np.ndarray:
         """The surge look a quiet tick left to its law (``_look``) when the law did not run

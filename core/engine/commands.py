@@ -12,7 +12,7 @@ import numpy as np
 from core.control import check_standoff
 from core.validate import ParameterError
 from core.jsonable import jsonable
-from core.modes import DISARMED, FAILSAFE, IDENT, SEARCHING
+from core.modes import ARM_FROM, DISARMED, FAILSAFE, IDENT, SEARCHING
 from core.engine.defaults_file import defaults_toml
 from core.engine.config import DETECTOR_KEYS, GAIN_KEYS, SETPOINT_KEYS
 
@@ -76,8 +76,16 @@ class Commands:
         return {"ok": True, "op": "set", "key": key, "applied": applied[key]}
 
     def _cmd_arm(self, cmd: dict) -> dict:
-        """``arm``: the operator arms; a new start (re-checks a latched failsafe's cause)."""
+        """``arm``: the operator arms; a new start (re-checks a latched failsafe's cause).
+        Only out of DISARMED or FAILSAFE (:data:`core.modes.ARM_FROM`, the mode table's row): in any
+        other mode the core is already armed, and a new start there would throw away what it
+        flies on (the fusion's reference, the integrators, a surge evasion under way, the
+        lost-wall clock), so it is refused with nothing changed."""
         ms = self.mode_state
+        if ms.mode not in ARM_FROM:
+            return {"ok": False, "op": "arm",
+                    "error": f"already armed in {ms.mode}: arm starts afresh only from "
+                             f"{' or '.join(ARM_FROM)} (disarm first); nothing changed"}
         if ms.failsafe.latched:
             problem = self._nav_problem(self.t) or self._link_problem(self.t)
             if problem:

@@ -13,6 +13,7 @@ from core.fusion import Estimate
 from core.modes import FAILSAFE, Mode
 from core.station import StationHold
 from core.engine.telemetry import _finite
+from core.engine.watchdog import ON_SONAR, SONAR_LOST
 
 _NAN = math.nan
 
@@ -74,11 +75,27 @@ class ControlLaws:
 
     def _law_failsafe(self, est: Estimate) -> np.ndarray:
         """FAILSAFE: the lost-wall one holding off the last known wall (rising for "surface");
+        the navigation one keeping clear of the wall on the sonar (:meth:`_keep_clear_on_sonar`);
         every other one zero thrust."""
         fs = self.mode_state.failsafe
         if fs.keep_clear == "hold":
             return self._hold_off(est, z_d=0.0 if fs.action == "surface" else None)
+        if fs.keep_clear == ON_SONAR:
+            return self._keep_clear_on_sonar(est)
         return self._law_zero(est)
+
+    def _keep_clear_on_sonar(self, est: Estimate) -> np.ndarray:
+        """The navigation FAILSAFE keeping clear of the wall on the sonar: eqs. 7-8 (the wall
+        modes' law and integrators: a steady current's force held on) on the fused estimate,
+        whose x and psi are the fixes' (the gyro's yaw rate between them; the DVL's velocity
+        while it is live, else none), holding the hold-off distance (:meth:`_hold_off_m`),
+        psi_d, no along-wall motion; the depth z_d while the depth sensor is live, else the
+        heave row given no depth error (a stale depth is no depth: its integrator holds the
+        force it learnt, the DVL's heave rate damped while it is live)."""
+        if self._nav_stale("depth", self.t):
+            est = _replace(est, z=self.follower.setpoint.z_d)
+        self.ydot_d_in_force = 0.0
+        return self._follow(est, self._hold_off_m(est), None, 0.0)
 
     def _law_zero(self, est: Estimate) -> np.ndarray:
         """DISARMED (and a zero-thrust FAILSAFE): zero thrust, no errors; the integrators start
@@ -86,10 +103,11 @@ class ControlLaws:
         self.tau_raw, self.saturated = np.zeros(4), np.zeros(4, bool)
         self.errors = {"e_x": None, "e_psi_deg": None, "e_z": None, "e_ydot": None}
         self.tau_i = np.zeros(3)
-        if not (self.mode == FAILSAFE and self.mode_state.failsafe.keep_clear == "guard"):
+        if not (self.mode == FAILSAFE
+                and self.mode_state.failsafe.keep_clear in ("guard", SONAR_LOST)):
             self.follower.reset_integral()  # disarmed or failsafe: integral action starts over
-        # (the guarded zero keeps them, frozen: a hold-off it starts begins with the force
-        # of the current that LOST WALL had learnt)
+        # (the guarded zero and the zero waiting for the sonar keep them, frozen: a hold-off
+        # they start begins with the force of the current that the wall modes had learnt)
         return np.zeros(4)
 
     def _follow(self, est: Estimate, x_d: float | None = None, z_d: float | None = None,

@@ -16,8 +16,12 @@ from core.station import STATION_DEADBAND_M, StationHold
 from core.engine.config import TOO_NEAR_HYSTERESIS_M
 from core.engine.machine import (CALM_MARGIN_S, Calm, FailsafeState, Situation, action, guard,
                                  quiet, still)
-from core.engine.watchdog import navigation_or_link_down_calm
+from core.engine.watchdog import (ON_SONAR, keep_clear_after, keep_clear_after_navigation_loss,
+                                  navigation_or_link_down_calm)
 
+#: how the lost-wall FAILSAFE keeps clear of the last known wall on dead reckoning
+#: (``FailsafeState.keep_clear``: a guarded zero, a hold-off)
+DEAD_RECKONED_KEEP_CLEAR = ("guard", "hold")
 #: what each lost-wall failsafe action does, as its reason says
 FAILSAFE_DOES = {"zero": "zero thrust, holding off the last known wall on dead reckoning "
                          "if it drifts within the hold-off distance",
@@ -87,13 +91,17 @@ def failsafe_latched_still(e, s: Situation, calm: Calm) -> float | None:
 
 @guard
 def keeping_clear_without_navigation(e, s: Situation) -> str | None:
-    """Keeping clear of the wall (hold, surface, a guarded zero) needs navigation and links:
-    without them, zero thrust."""
-    if e.mode_state.failsafe.keep_clear is None:
+    """Keeping clear of the last known wall on dead reckoning (hold, surface, a guarded zero)
+    needs navigation and links: without them, on the sonar while it has a fresh fix, else
+    zero thrust (:func:`core.engine.watchdog.keep_clear_after_navigation_loss`)."""
+    if e.mode_state.failsafe.keep_clear not in DEAD_RECKONED_KEEP_CLEAR:
         return None
     problem = s.problem
     if not problem:
         return None
+    keep, words = keep_clear_after_navigation_loss(e, s)
+    if keep == ON_SONAR:
+        return f"{problem} (failsafe action now {words})"
     return (f"{problem} (failsafe action now zero thrust: no navigation to keep clear of the "
             f"wall on)")
 
@@ -103,15 +111,14 @@ def keeping_clear_without_navigation_calm(e, s: Situation, calm: Calm) -> float 
     """Not keeping clear (the key: the failsafe's sub-state): none. Keeping clear: the
     watchdog's problem is what it reads, bounded by the watchdog's own rule (the navigation
     devices' ages watched, the link's health checked on its schedule)."""
-    if e.mode_state.failsafe.keep_clear is None:
+    if e.mode_state.failsafe.keep_clear not in DEAD_RECKONED_KEEP_CLEAR:
         return math.inf
     return navigation_or_link_down_calm(e, s, calm)
 
 
 @action
-def failsafe_zero_thrust(e, s: Situation | None) -> None:
-    ms = e.mode_state
-    ms.failsafe = _replace(ms.failsafe, action="zero", keep_clear=None)
+def failsafe_after_navigation_loss(e, s: Situation) -> None:
+    keep_clear_after(e, s, keep_clear_after_navigation_loss(e, s)[0], action="zero")
 
 
 @guard

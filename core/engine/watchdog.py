@@ -23,6 +23,17 @@ def _age_from(last: float | None, armed_t: float | None) -> float | None:
     return last if armed_t is None or (last is not None and not armed_t > last) else armed_t
 
 
+#: how a navigation FAILSAFE keeps clear of the wall (``FailsafeState.keep_clear``): on the
+#: sonar (eqs. 7-8 holding off the wall of the fixes, ``ControlLaws._keep_clear_on_sonar``), or
+#: zero thrust while the sonar has no fresh fix either, keeping clear again on its next one
+ON_SONAR, SONAR_LOST = "sonar", "sonar lost"
+#: the keep-clear sub-states whose FAILSAFE flies (thrust sent): the lost-wall hold-off and
+#: the sonar's
+FLYING_KEEP_CLEAR = ("hold", ON_SONAR)
+#: the link's devices without which nothing can keep clear of the wall on the sonar
+SONAR_KEEP_CLEAR_NEEDS = ("sonar", "thrusters")
+
+
 def _is_link_key(key: str) -> bool:
     """A stale alert's key of a link device (``"link:<device>"``), not a navigation one's."""
     return key.startswith("link:")
@@ -46,6 +57,36 @@ class Watchdog:
             if dev in alerted:
                 alerted.discard(dev)
         return None
+
+    def _nav_stale(self, dev: str, t: float) -> bool:
+        """The navigation device ``dev`` older than ``nav_stale_timeout_s`` (counted from
+        arming at the earliest; never heard: stale), or its link down."""
+        ref = _age_from(self._nav_t.get(dev), self._armed_t)
+        return (ref is None or t - ref > self.config.nav_stale_timeout_s
+                or dev in self._down_since)
+
+    def _sonar_cannot_keep_clear(self, s: Situation) -> str | None:
+        """Why a navigation FAILSAFE cannot keep clear of the wall on the sonar (None: it
+        can): the sonar's or the thrusters' link disconnected, no fix accepted within
+        ``lost_wall_timeout_s`` (the estimate's fix age), or no wall (x, psi) to hold off."""
+        down = [d for d in SONAR_KEEP_CLEAR_NEEDS if d in self._down_since]
+        if down:
+            return f"{down[0]} link down"
+        age = s.fix_age
+        if not age <= self.config.lost_wall_timeout_s:
+            return ("no sonar fix since arming" if not math.isfinite(age)
+                    else f"no accepted sonar fix for {age:.1f} s")
+        est = s.est
+        if not (math.isfinite(est.x) and math.isfinite(est.psi)):
+            return "no wall estimate"
+        return None
+
+    def _keeping_clear_on_sonar_words(self, s: Situation) -> str:
+        """The words of a reason for keeping clear of the wall on the sonar (it can)."""
+        est = s.est
+        return (f"keeping clear of the wall on the sonar (a fix {s.fix_age:.1f} s old puts it "
+                f"{est.x:.2f} m away): holding off it at {self._hold_off_m(est):.2f} m, zero "
+                f"thrust if the sonar goes too")
 
     def _link_problem(self, t: float) -> str | None:
         """The link's health check (the ladder's, at 4 Hz): an alert for each device newly
@@ -136,8 +177,28 @@ class Watchdog:
 @guard
 def navigation_or_link_down(e, s: Situation) -> str | None:
     """Navigation stale (DVL, gyro or depth older than ``nav_stale_timeout_s``) or a link
-    down for ``link_down_timeout_s``: the problem, the FAILSAFE's reason."""
-    return s.problem or None
+    down for ``link_down_timeout_s``: the problem, and how the FAILSAFE keeps clear of the
+    wall (:func:`keep_clear_after_navigation_loss`), its reason."""
+    problem = s.problem
+    if not problem:
+        return None
+    return f"{problem}: {keep_clear_after_navigation_loss(e, s)[1]}"
+
+
+def keep_clear_after_navigation_loss(e, s: Situation) -> tuple[str, str]:
+    """How a FAILSAFE whose navigation (or a link) is gone keeps clear of the wall, and the
+    words saying so: :data:`ON_SONAR` while the sonar has a fresh fix (the gyro and the fixes
+    are what a wall's distance and bearing need: with zero thrust a current sets the vehicle
+    onto the wall it still sees), else :data:`SONAR_LOST`, zero thrust until it has one.
+    Found once a tick (``s.found``: the guard's words are its enter action's choice)."""
+    found = s.found.get("keep_clear")
+    if found is None:
+        why = e._sonar_cannot_keep_clear(s)
+        found = s.found["keep_clear"] = (
+            (ON_SONAR, e._keeping_clear_on_sonar_words(s)) if why is None else
+            (SONAR_LOST, f"zero thrust ({why}: nothing to keep clear of the wall on; on the "
+                         f"sonar again at its next fix)"))
+    return found
 
 
 @quiet("navigation_or_link_down")
@@ -162,9 +223,74 @@ def navigation_or_link_down_calm(e, s: Situation, calm: Calm) -> float | None:
     return math.inf if len(nav_t) == len(NAV_DEVICES) else min(refs) + limit - CALM_MARGIN_S
 
 
-@action
-def latch_failsafe(e, s: Situation | None) -> None:
-    """Latched, zero thrust (the failsafe action in force kept), any evasion over."""
+def keep_clear_after(e, s: Situation, keep: str, **changes) -> None:
+    """The FAILSAFE's sub-state keeping clear of the wall as ``keep`` says (:data:`ON_SONAR`,
+    :data:`SONAR_LOST`), with ``changes``. Waiting for the sonar without dead reckoning (the
+    DVL or the gyro gone too), the wall's estimate is forgotten, as arming forgets it: its x
+    and psi are the last fix's while the vehicle drifts on unseen, and fixes judged on them
+    would be rejected by the innovation gate as long as they disagree (a 0.1 m/s current
+    for 8 s of blackout: every fix of the sonar's return); the sonar's next fix starts it
+    again (:func:`sonar_back`)."""
     ms = e.mode_state
-    ms.failsafe = _replace(ms.failsafe, latched=True, keep_clear=None)
-    ms.evasion = None
+    ms.failsafe = _replace(ms.failsafe, keep_clear=keep, **changes)
+    if keep == SONAR_LOST and not s.est.dead_reckoning and math.isfinite(e.fusion.fix_age(s.t)):
+        e.detector.reset()
+        e.fusion.reset(s.t)
+
+
+@action
+def latch_failsafe(e, s: Situation) -> None:
+    """Latched (the failsafe action in force kept), keeping clear of the wall on the sonar
+    or zero thrust until the sonar has a fix (:func:`keep_clear_after_navigation_loss`), any
+    evasion over."""
+    keep_clear_after(e, s, keep_clear_after_navigation_loss(e, s)[0], latched=True)
+    e.mode_state.evasion = None
+
+
+# -- 2. latched: the navigation FAILSAFE on the sonar ----------------------------------------
+
+@guard
+def sonar_gone_too(e, s: Situation) -> str | None:
+    """Keeping clear of the wall on the sonar, and the sonar can no longer (no fix accepted
+    for ``lost_wall_timeout_s``, its link or the thrusters' down): zero thrust."""
+    if e.mode_state.failsafe.keep_clear != ON_SONAR:
+        return None
+    why = e._sonar_cannot_keep_clear(s)
+    if why is None:
+        return None
+    problem = s.problem
+    return (f"{why}" + (f" and {problem}" if problem else "") + ": zero thrust (nothing left "
+            f"to keep clear of the wall on; on the sonar again at its next fix)")
+
+
+@quiet("sonar_gone_too")
+def sonar_gone_too_calm(e, s: Situation, calm: Calm) -> float | None:
+    """Not on the sonar (the key: the failsafe's sub-state): none; on it, no calm (the fix's
+    age and the links' judged every tick: a failure's state, flown in Python)."""
+    return math.inf if e.mode_state.failsafe.keep_clear != ON_SONAR else None
+
+
+@action
+def failsafe_wait_for_sonar(e, s: Situation) -> None:
+    keep_clear_after(e, s, SONAR_LOST, action="zero")
+
+
+@guard
+def sonar_back(e, s: Situation) -> str | None:
+    """Zero thrust waiting for the sonar (a navigation FAILSAFE), and a fresh fix: keeping
+    clear of the wall on it."""
+    if e.mode_state.failsafe.keep_clear != SONAR_LOST or e._sonar_cannot_keep_clear(s):
+        return None
+    return "sonar fix again: " + e._keeping_clear_on_sonar_words(s)
+
+
+@quiet("sonar_back")
+def sonar_back_calm(e, s: Situation, calm: Calm) -> float | None:
+    """Not waiting for the sonar (the key: the failsafe's sub-state): none; waiting, no calm
+    (as :func:`sonar_gone_too_calm`)."""
+    return math.inf if e.mode_state.failsafe.keep_clear != SONAR_LOST else None
+
+
+@action
+def failsafe_keep_clear_on_sonar(e, s: Situation) -> None:
+    keep_clear_after(e, s, ON_SONAR, action="zero")
