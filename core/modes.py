@@ -80,16 +80,25 @@ IDENT      the identification manoeuvre (:mod:`core.manoeuvre`, for ``sonarservo
            than ``min_standoff_m`` + ``IDENT_CLEARANCE_M`` (0.5 m). Refused in DISARMED,
            FAILSAFE, TOO NEAR and CORNER; a stale navigation, a link down, ``stop`` and
            ``disarm`` act as in every mode. Progress: telemetry ``ident``.
-FAILSAFE   navigation stale (DVL, gyro or depth older than ``nav_stale_timeout_s``), a link
-           disconnected for ``link_down_timeout_s``, or the ``stop`` command: zero thrust.
+FAILSAFE   navigation stale (DVL, gyro or depth older than ``nav_stale_timeout_s``) or a link
+           disconnected for ``link_down_timeout_s``: *kept clear of the wall on the sonar*
+           while it has a fix accepted within ``lost_wall_timeout_s`` (and, at the start,
+           its link is connected): eqs. 7-8 on the fused estimate (x and psi
+           the fixes', the gyro between them, the DVL's velocity while live) holding the
+           hold-off distance ``max(x_d, min_standoff_m + 0.5 m + 2 sigma_x)``, psi_d, no
+           along-wall motion, the depth z_d while the depth sensor is live (else its error
+           dropped: the heave integrator's force held) -- a current would set a vehicle with
+           zero thrust onto the wall it still sees. Zero thrust only when the sonar is gone
+           too (an alarm; without dead reckoning the wall's estimate forgotten, as arming
+           does), on the sonar again at its next fix. The ``stop`` command: zero thrust.
            The wall lost for ``lost_failsafe_s``: ``failsafe_action``, each keeping clear of
            the last known wall on dead reckoning, in the spirit of ArduSub's FS_* actions:
            "hold" (LOST WALL's hold-off at depth z_d), "surface" (the same with z_d = 0:
            rises while holding off), "zero" (zero thrust while the wall may be farther than
            ``min_standoff_m`` + 0.5 m, i.e. ``x - 2 sigma_x`` beyond it; nearer, an alarm and
            LOST WALL's hold-off from then on: a current that set it there would again). Each
-           says so in its reason. Zero thrust outright only where navigation itself is gone:
-           a navigation or link problem turns any of them to zero thrust.
+           says so in its reason. A navigation or link problem turns any of them to the
+           navigation FAILSAFE's rule: on the sonar while it has a fresh fix, else zero thrust.
            A surge thruster that does not respond, once clear of the wall (TOO NEAR
            above), or at once when it pushes the vehicle astern, away from the wall, against
            a command ahead (beyond the standoff + 0.2 m): the link is disarmed (a thruster
@@ -97,8 +106,10 @@ FAILSAFE   navigation stale (DVL, gyro or depth older than ``nav_stale_timeout_s
            Latched: it is left only by ``arm`` (which re-checks the navigation) or ``disarm``.
            ``stop`` also disarms the link.
 
-Arming resets the fusion, the detector's fix history, the integrators, the consistency
-monitor, the surge monitor, the corner logic and the identification manoeuvre. Every transition is recorded (``mode``) with its reason.
+Arming (``arm``, taken only in DISARMED and FAILSAFE, :data:`ARM_FROM`: in any other mode the
+core is already armed and it is refused, nothing changed) resets the fusion, the detector's
+fix history, the integrators, the consistency monitor, the surge monitor, the corner logic
+and the identification manoeuvre. Every transition is recorded (``mode``) with its reason.
 """
 from __future__ import annotations
 
@@ -398,13 +409,13 @@ TRANSITIONS: tuple[Transition, ...] = (
                frm_text='FAILSAFE (lost wall, keeping clear)', to_text='FAILSAFE (on the sonar, or zero thrust)',
                guard='keeping_clear_without_navigation', enter='failsafe_after_navigation_loss'),
     Transition((M.FAILSAFE,), M.FAILSAFE, 'latched',
-               when='keeping clear on the sonar and no fix accepted for `lost_wall_timeout_s` (3 s), or the sonar\'s or the thrusters\' link disconnected: "no accepted sonar fix for 3.0 s and navigation stale: dvl 9.22 s old: zero thrust (nothing left to keep clear of the wall on; on the sonar again at its next fix)"',
+               when='keeping clear on the sonar and no fix accepted for `lost_wall_timeout_s` (3 s): "no accepted sonar fix for 3.0 s and navigation stale: dvl 9.22 s old: zero thrust (nothing left to keep clear of the wall on; on the sonar again at its next fix)"',
                does='an "alarm"; zero thrust, the integrators frozen',
                frm_text='FAILSAFE (navigation, on the sonar)', to_text='FAILSAFE (zero thrust, waiting for the sonar)',
                guard='sonar_gone_too', enter='failsafe_wait_for_sonar', level='alarm',
                alert_text='FAILSAFE: {reason}'),
     Transition((M.FAILSAFE,), M.FAILSAFE, 'latched',
-               when='zero thrust waiting for the sonar and a fix accepted within `lost_wall_timeout_s`, the sonar\'s and the thrusters\' links connected: "sonar fix again: keeping clear of the wall on the sonar ..."',
+               when='zero thrust waiting for the sonar and a fix accepted within `lost_wall_timeout_s`: "sonar fix again: keeping clear of the wall on the sonar ..."',
                does='a "warning"; keeping clear of the wall on the sonar (as the navigation FAILSAFE, below)',
                frm_text='FAILSAFE (zero thrust, waiting for the sonar)', to_text='FAILSAFE (navigation, on the sonar)',
                guard='sonar_back', enter='failsafe_keep_clear_on_sonar', level='warning',
@@ -416,7 +427,7 @@ TRANSITIONS: tuple[Transition, ...] = (
                guard='lost_wall_within_hold_off', enter='hold_off_lost_wall', level='alarm'),
     Transition(ALL, M.FAILSAFE, 'watchdog',
                when='navigation stale (DVL, gyro or depth older than `nav_stale_timeout_s`, 1 s) or a link down for `link_down_timeout_s` (0.5 s): "navigation stale: dvl 1.02 s old: keeping clear of the wall on the sonar (a fix 0.3 s old puts it 2.48 m away): holding off it at 2.50 m, zero thrust if the sonar goes too", or without a fresh fix "...: zero thrust (no accepted sonar fix for 4.1 s: nothing to keep clear of the wall on; on the sonar again at its next fix)"',
-               does='latched until `arm` or `disarm`. While the sonar has a fix accepted within `lost_wall_timeout_s` (3 s) and its and the thrusters\' links are connected, it **keeps clear of the wall on the sonar** (a current would set a vehicle with zero thrust onto the wall it still sees): eqs. 7-8 (the wall modes\' law and integrators) on the fused estimate, x and psi the fixes\' with the gyro between them, the DVL\'s velocity while it is live, holding `max(x_d, min_standoff_m + 0.5 m + 2 sigma_x)` (`core.control.hold_off_distance`), psi_d, no along-wall motion; the depth z_d while the depth sensor is live, else no depth error (the heave integrator\'s force held). Else zero thrust (the integrators frozen) until it has one',
+               does='latched until `arm` or `disarm`. While the sonar has a fix accepted within `lost_wall_timeout_s` (3 s) (and its link is not the one down), it **keeps clear of the wall on the sonar** (a current would set a vehicle with zero thrust onto the wall it still sees): eqs. 7-8 (the wall modes\' law and integrators) on the fused estimate, x and psi the fixes\' with the gyro between them, the DVL\'s velocity while it is live, holding `max(x_d, min_standoff_m + 0.5 m + 2 sigma_x)` (`core.control.hold_off_distance`), psi_d, no along-wall motion; the depth z_d while the depth sensor is live, else no depth error (the heave integrator\'s force held). Else zero thrust (the integrators frozen) until it has one',
                sketch='nav stale 1 s / link down 0.5 s: keep clear on the sonar while it has fixes, else zero thrust', frm_text='any armed mode',
                guard='navigation_or_link_down', enter='latch_failsafe', settles=True),
     Transition(WALL, None, 'evasion',

@@ -123,9 +123,11 @@ def test_failsafe_when_dvl_goes_silent_is_latched_until_rearmed():
     assert 4.7 < link.last_dvl_t < 5.0
     assert link.last_dvl_t + 1.0 < t_fs <= link.last_dvl_t + 1.0 + 0.02 + 1e-9  # first tick after
     assert eng.mode_reason.startswith("navigation stale: dvl")
+    # the sonar still sees the wall: kept clear of it on the sonar, thrust on (zero thrust
+    # only with the sonar gone too: tests/test_nav_failsafe.py)
+    assert ": keeping clear of the wall on the sonar (a fix " in eng.mode_reason
     run_lockstep(eng, link, 0.1)
-    np.testing.assert_array_equal(eng.tau, np.zeros(4))
-    np.testing.assert_array_equal(sim.tau_command, np.zeros(4))
+    assert eng.tau.any() and sim.tau_command.any()
     assert any(a["level"] == "alarm" and "FAILSAFE" in a["text"] for a in eng.alerts)
     assert any(a["text"].startswith("dvl stale") for a in eng.alerts)
     # refused while the DVL is still silent

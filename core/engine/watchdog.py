@@ -30,8 +30,6 @@ ON_SONAR, SONAR_LOST = "sonar", "sonar lost"
 #: the keep-clear sub-states whose FAILSAFE flies (thrust sent): the lost-wall hold-off and
 #: the sonar's
 FLYING_KEEP_CLEAR = ("hold", ON_SONAR)
-#: the link's devices without which nothing can keep clear of the wall on the sonar
-SONAR_KEEP_CLEAR_NEEDS = ("sonar", "thrusters")
 
 
 def _is_link_key(key: str) -> bool:
@@ -65,13 +63,13 @@ class Watchdog:
         return (ref is None or t - ref > self.config.nav_stale_timeout_s
                 or dev in self._down_since)
 
-    def _sonar_cannot_keep_clear(self, s: Situation) -> str | None:
+    def _sonar_cannot_keep_clear(self, s: Situation, link: bool = False) -> str | None:
         """Why a navigation FAILSAFE cannot keep clear of the wall on the sonar (None: it
-        can): the sonar's or the thrusters' link disconnected, no fix accepted within
-        ``lost_wall_timeout_s`` (the estimate's fix age), or no wall (x, psi) to hold off."""
-        down = [d for d in SONAR_KEEP_CLEAR_NEEDS if d in self._down_since]
-        if down:
-            return f"{down[0]} link down"
+        can): no fix accepted within ``lost_wall_timeout_s`` (the estimate's fix age), or no
+        wall (x, psi) to hold off; with ``link`` (the FAILSAFE's start) also the sonar's
+        link disconnected (later its fixes' age says so)."""
+        if link and "sonar" in self._down_since:
+            return "the sonar's link down"
         age = s.fix_age
         if not age <= self.config.lost_wall_timeout_s:
             return ("no sonar fix since arming" if not math.isfinite(age)
@@ -193,7 +191,7 @@ def keep_clear_after_navigation_loss(e, s: Situation) -> tuple[str, str]:
     Found once a tick (``s.found``: the guard's words are its enter action's choice)."""
     found = s.found.get("keep_clear")
     if found is None:
-        why = e._sonar_cannot_keep_clear(s)
+        why = e._sonar_cannot_keep_clear(s, link=True)
         found = s.found["keep_clear"] = (
             (ON_SONAR, e._keeping_clear_on_sonar_words(s)) if why is None else
             (SONAR_LOST, f"zero thrust ({why}: nothing to keep clear of the wall on; on the "
@@ -252,7 +250,7 @@ def latch_failsafe(e, s: Situation) -> None:
 @guard
 def sonar_gone_too(e, s: Situation) -> str | None:
     """Keeping clear of the wall on the sonar, and the sonar can no longer (no fix accepted
-    for ``lost_wall_timeout_s``, its link or the thrusters' down): zero thrust."""
+    for ``lost_wall_timeout_s``): zero thrust."""
     if e.mode_state.failsafe.keep_clear != ON_SONAR:
         return None
     why = e._sonar_cannot_keep_clear(s)
@@ -265,9 +263,14 @@ def sonar_gone_too(e, s: Situation) -> str | None:
 
 @quiet("sonar_gone_too")
 def sonar_gone_too_calm(e, s: Situation, calm: Calm) -> float | None:
-    """Not on the sonar (the key: the failsafe's sub-state): none; on it, no calm (the fix's
-    age and the links' judged every tick: a failure's state, flown in Python)."""
-    return math.inf if e.mode_state.failsafe.keep_clear != ON_SONAR else None
+    """Not on the sonar (the key: the failsafe's sub-state): none; on it, until the last fix
+    is ``lost_wall_timeout_s`` old (a fix since only puts that later: the walk then judges
+    it again)."""
+    if e.mode_state.failsafe.keep_clear != ON_SONAR:
+        return math.inf
+    if e._sonar_cannot_keep_clear(s) is not None:
+        return None
+    return s.t - s.fix_age + e.config.lost_wall_timeout_s - CALM_MARGIN_S
 
 
 @action
@@ -287,7 +290,7 @@ def sonar_back(e, s: Situation) -> str | None:
 @quiet("sonar_back")
 def sonar_back_calm(e, s: Situation, calm: Calm) -> float | None:
     """Not waiting for the sonar (the key: the failsafe's sub-state): none; waiting, no calm
-    (as :func:`sonar_gone_too_calm`)."""
+    (a calm watches no fix's arrival: the zero thrust's ticks walk)."""
     return math.inf if e.mode_state.failsafe.keep_clear != SONAR_LOST else None
 
 
