@@ -43,11 +43,13 @@ class FailsafeState:
         The failsafe action in force (telemetry ``situation.failsafe_action``): the
         configured ``failsafe_action`` once the lost-wall FAILSAFE took it, "zero" after a
         navigation or link problem turned it to zero thrust (and after arming).
-    keep_clear : {None, "guard", "hold"}
-        How the lost-wall FAILSAFE keeps clear of the last known wall: None (zero thrust:
-        every other FAILSAFE, and a navigation or link failure), "guard" (action zero: zero
-        thrust until the dead-reckoned wall comes within the hold-off distance) or "hold"
-        (holding off it on dead reckoning; "surface" rising meanwhile).
+    keep_clear : {None, "guard", "hold", "sonar", "sonar lost"}
+        How the FAILSAFE keeps clear of the wall: None (zero thrust: ``stop``, a link call
+        raising, the surge's), the lost-wall one's "guard" (action zero: zero thrust until
+        the dead-reckoned wall comes within the hold-off distance) or "hold" (holding off it
+        on dead reckoning; "surface" rising meanwhile), the navigation one's "sonar"
+        (holding off the wall of the sonar's fixes) or "sonar lost" (zero thrust until the
+        sonar has a fresh fix: core.engine.watchdog).
     """
 
     latched: bool = False
