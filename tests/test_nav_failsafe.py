@@ -21,11 +21,11 @@ import pytest
 from core.clock import run_lockstep
 from core.engine import Engine
 from core.engine.state import snapshot
-from core.recording import EngineRecorder
 from sim.experiments.executor import run_tasks
 from sim.experiments.run import CSV_COLUMNS, run_scenario
 from sim.scenario import PAPER_CALM, build, parse_scenario
 from sim.truth import sonar_xy, true_wall_state
+from test_lost_wall import Log   # (a recorder keeping the mode and alert records)
 
 #: the DVL's bottom lock lost and the depth sensor unplugged for 60 s from 30 s
 DVL_AND_DEPTH = """
@@ -73,20 +73,6 @@ def scenario_text(current_mps: float, faults: str, duration_s: float) -> str:
 speed_mps = {float(current_mps)!r}
 direction_deg = 0.0
 """ + faults
-
-
-class Log(EngineRecorder):
-    """A recorder (the engine's one interface) keeping its mode and alert records."""
-
-    def __init__(self) -> None:
-        self.modes: list[tuple[float, str, str]] = []    # (t, to, reason): also of reason
-        self.alerts: list[tuple[float, str, str]] = []   # (t, level, text)
-
-    def write(self, kind: str, t: float, payload: dict | None = None) -> None:
-        if kind == "mode":
-            self.modes.append((t, payload["to"], payload["reason"]))
-        elif kind == "alert":
-            self.alerts.append((t, payload["level"], payload["text"]))
 
 
 def fly_per_tick(text: str, duration_s: float, commands: tuple = ()) -> dict:
