@@ -142,7 +142,7 @@ class Perception:
         reach = max(self.follower.setpoint.x_d, cfg.wall_end_lookahead_m)
         return ln if wants and ln.x <= reach else None
 
-    def _revert_turn(self, fix: WallFix) -> WallFix | None:
+    def _revert_turn(self, fix: WallFix) -> bool:
         """A turn not confirmed by the fixes after it: the accepted ``fix`` (before the
         estimate takes it) was taken by the detector's re-acquisition rule (its angle beyond
         ``max_jump_psi_deg`` of the prediction on the new wall: fixes that agreed with each
@@ -150,19 +150,19 @@ class Perception:
         engine turned from (``_pre_turn``: the new wall's predicted angle plus the corner's,
         within ``max_jump_psi_deg``). The vehicle is back on the previous wall: CORNER becomes
         SERVOING (in another mode the ladder goes on from the estimate this fix restarts, an
-        alert says why), the integrators start over, the turn is forgotten. Returns the fix
-        (unchanged) when it reverts, else None."""
+        alert says why), the integrators start over, the turn is forgotten. True when it
+        reverts."""
         pre = self._pre_turn
         if pre is None or not fix.accepted:
-            return None
+            return False
         dcfg = self.detector.config
         lim = math.radians(dcfg.max_jump_psi_deg)
         psi_new = self.fusion.predicted_at(fix.t)[1]
         if not (math.isfinite(psi_new) and abs(wrap(fix.psi - psi_new)) > lim):
-            return None   # the new wall's own fix
+            return False   # the new wall's own fix
         psi_old = wrap(psi_new + pre[1])
         if abs(wrap(fix.psi - psi_old)) > lim:
-            return None   # re-acquired on some third wall: not a revert
+            return False   # re-acquired on some third wall: not a revert
         self._pre_turn = None
         self._corner, self._candidate, self._corner_run = None, None, None
         self.follower.reset_integral()
@@ -173,7 +173,7 @@ class Perception:
             self._set_mode(SERVOING, why)
         elif self.mode != FAILSAFE or not self.mode_state.failsafe.latched:
             self._alert("warning", why)
-        return fix
+        return True
 
     def _turn_onto(self, fix: WallFix, ln: WallLine) -> WallFix:
         """CORNER: the fix is re-referenced to the new wall (the estimate follows it from now
