@@ -30,9 +30,11 @@ class DetectorConfig:
     -----
     ``fix_sigma_x_m`` was measured on the simulator: fixes 1.7 cm long (range bias) with
     0.5 mm spread, innovations 1.1 mm (calm) and 11 mm (medium waves) standard deviation;
-    ``fix_sigma_psi_deg``: 0.02 deg spread, innovations 0.03 deg. ``reacquire_frames``: frames
-    rejected for other reasons between the agreeing jump rejections do not break the count;
-    the prediction, not the sonar, is then wrong. ``innovation_chi2``: the normalised
+    ``fix_sigma_psi_deg``: 0.02 deg spread, innovations 0.03 deg. ``reacquire_frames``: counts both
+    the jump rule's and the innovation gate's rejections (core.detect.gating: fixes refused
+    against a wrong estimate but agreeing with each other re-acquire the wall); frames rejected
+    for other reasons between the agreeing rejections do not break the count; the prediction,
+    not the sonar, is then wrong. ``innovation_chi2``: the normalised
     innovation squared has 2 degrees of freedom, ``dx^2 / S_x + dpsi^2 / S_psi`` with
     ``S = P + R``.
     """
@@ -70,8 +72,9 @@ class DetectorConfig:
                                       doc="reject a fix whose angle differs from the "
                                       "prediction by more")
     reacquire_frames: int = setting(3, lo=0, hi=1000,
-                                    doc="after this many jump rejections in a row that agree "
-                                    "with each other, the next agreeing fix is accepted; 0 = never")
+                                    doc="after this many jump or innovation-gate rejections in a "
+                                    "row that agree with each other, the next agreeing fix is "
+                                    "accepted; 0 = never")
     seed: int = setting(0, lo=0, hi=2**63 - 1, doc="seed of the RANSAC sampler")
     fix_sigma_x_m: float = setting(0.02, lo=0.0, lo_open=True, hi=5.0, unit="m",
                                    doc="noise of a fix's distance (1 sigma): the variance the "
