@@ -458,6 +458,8 @@ class Engine(ModeLadder, ControlLaws, Perception, LostWall, Evasion, Ident, Watc
         wall's situation read from it, CORNER entered, the estimate restarted on it (``apply``;
         a sweep read for its situation only: False), counted and recorded."""
         self._watch_consistency(fix)
+        if apply and not fix.accepted:   # (the sonar may outrank the estimate: ModeLadder)
+            fix = self._sonar_outranks(fix)
         dcfg = self.detector.config
         fix_var = (dcfg.fix_sigma_x_m ** 2, math.radians(dcfg.fix_sigma_psi_deg) ** 2)
         turned = False

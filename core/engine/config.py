@@ -26,6 +26,13 @@ CORNER_DONE_DEG = 5.0              # the turn is done when |psi - psi_d| is belo
 TOO_NEAR_HYSTERESIS_M = 0.2        # TOO NEAR is left beyond min_standoff_m + this
 WALL_END_HYSTERESIS_M = 0.5        # WALL END is left when the end is beyond lookahead + this
 IDENT_CLEARANCE_M = 0.5            # IDENT ends with the wall nearer than min_standoff_m + this
+#: a strong fix: at least this many times the detector's ``min_inliers`` (the sonar that
+#: sees the wall so well may outrank an estimate the gate defends: ModeLadder._sonar_outranks)
+STRONG_FIX_FACTOR = 2
+#: how core.detect.gating.FixGate's reasons begin for a fix rejected only for disagreeing
+#: with the estimate (its innovation, its jump from the prediction); every other rejection
+#: is the fix's own weakness (too few points or inliers, no fit, no wall in front)
+COMPARISON_REJECTIONS = ("innovation ", "jump ")
 DETECTOR_KEYS = ("threshold", "min_range_m", "ransac_tol_m", "ransac_iters", "min_inliers",
                  "fit", "smooth_px")
 SETPOINT_KEYS = tuple(SETPOINT_BOUNDS)

@@ -19,7 +19,8 @@ from core.control import nearest_wall_py as nearest_wall
 from core.fossen import wrap
 from core.fusion import Estimate
 from core.modes import DISARMED, MODE_TABLE, TOO_NEAR, ModeTable, Transition
-from core.engine.config import (CORNER_DONE_DEG, FOREIGN_ARM_ALERT_S, FOREIGN_ARM_REASON, HEALTH_CHECK_S,
+from core.engine.config import (COMPARISON_REJECTIONS, CORNER_DONE_DEG, FOREIGN_ARM_ALERT_S,
+                                FOREIGN_ARM_REASON, HEALTH_CHECK_S, STRONG_FIX_FACTOR,
                                 TOO_NEAR_HYSTERESIS_M)
 from core.engine.machine import (ACTIONS, CALM_MARGIN_S, GUARDS, QUIET, STILL, TICK_LOOKS, Calm,
                                  Situation, action, calm_watches_hold, guard, quiet, still)
@@ -409,12 +410,59 @@ class ModeLadder:
             if self._judge_stage(stage, rows, s):
                 return
 
+    def _sonar_outranks(self, fix):
+        """A fix the gate rejected (``fix``, not accepted), taken against the estimate when
+        the sonar, not the estimate, is to be believed (``Engine._take_fix`` then restarts
+        the estimate on it, as on any accepted fix, so that every rule that reads the
+        estimate sees it: the standoff rules, LOST WALL's, IDENT's, the failsafe's, per tick
+        and in a stretch): a strong fix rejected only for disagreeing with the estimate
+        (:func:`contradicts`) that
+
+        - puts the wall nearer than the estimate does and nearer than the distance the
+          engine holds (the hold-off distance, ``max(x_d, min_standoff_m + 0.5 m + 2
+          sigma_x)``: ``LostWall._hold_off_m``): an estimate that puts the wall too far
+          drives the vehicle into it, a wrong near fix only away from it; or
+        - contradicts an estimate resting on one unconfirmed fix: the last fix the gate
+          accepted had nothing to be compared with (the first since arming: its ``nis``
+          NaN) and none has agreed with it since. One frame (a multipath ghost) does not
+          lock out the sonar; two fixes in a row that agree confirm the wall.
+
+        Returns the fix accepted, its reason saying why (and the gate's), with a warning;
+        else ``fix`` itself."""
+        if not contradicts(self, fix):
+            return fix
+        est = self.estimate
+        last = self.detector.last_accepted
+        if est is not None and fix.x < est.x and fix.x < self._hold_off_m(est):
+            why = (f"{fix.inliers} inliers put the wall {fix.x:.2f} m away, nearer than the "
+                   f"estimate's {est.x:.2f} m and the {self._hold_off_m(est):.2f} m held: near "
+                   f"the wall the sonar outranks the estimate")
+        elif last is not None and last.nis != last.nis:
+            why = (f"{fix.inliers} inliers at {fix.x:.2f} m against an estimate resting on one "
+                   f"unconfirmed fix ({last.inliers} inliers at {last.x:.2f} m, {last.t:.2f} s)")
+        else:
+            return fix
+        self._alert("warning", f"fix at {fix.t:.2f} s taken against the estimate: {why} "
+                               f"(the gate: {fix.reason})")
+        return _replace(fix, accepted=True,
+                        reason=f"taken against the estimate: {why} (the gate: {fix.reason})")
+
     def _near_wall(self, est: Estimate) -> tuple[float, float]:
         """(x, x - 2 sigma_x): the estimate's distance and the standoff rule's (the distance
         itself when the rule's is not finite)."""
         x = est.x
         near = nearest_wall(x, est.var_x)
         return x, (near if math.isfinite(near) else x)
+
+
+def contradicts(e, fix) -> bool:
+    """``fix`` a strong one (at least ``STRONG_FIX_FACTOR`` x the detector's
+    ``min_inliers``, a finite pose) that the gate rejected only for disagreeing with the
+    estimate (its innovation or its jump: ``COMPARISON_REJECTIONS``): a good fix on its own,
+    a sonar that sees a wall the estimate does not."""
+    return (not fix.accepted and fix.reason.startswith(COMPARISON_REJECTIONS)
+            and fix.inliers >= STRONG_FIX_FACTOR * e.detector.config.min_inliers
+            and math.isfinite(fix.x) and math.isfinite(fix.psi))
 
 
 # -- 1. disarmed ----------------------------------------------------------------------------
@@ -523,8 +571,13 @@ def wall_lost(e, s: Situation) -> str | None:
     if s.on_dead_reckoning or s.credible:
         return None
     age, cfg = s.fix_age, e.config
-    return (f"no accepted fix for {age:.1f} s" if age > cfg.lost_wall_timeout_s
-            else f"estimate invalid: {getattr(s.est, 'status', 'invalid')}")
+    if not age > cfg.lost_wall_timeout_s:
+        return f"estimate invalid: {getattr(s.est, 'status', 'invalid')}"
+    fix = e.last_fix
+    if fix is not None and contradicts(e, fix):   # the sonar sees a wall: the estimate is wrong
+        return (f"no accepted fix for {age:.1f} s: the estimate disagrees with the sonar (the "
+                f"last fix, {fix.inliers} inliers at {fix.x:.2f} m, rejected: {fix.reason})")
+    return f"no accepted fix for {age:.1f} s"
 
 
 @quiet("wall_lost")
