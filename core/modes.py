@@ -24,7 +24,13 @@ SEARCHING  armed, no credible wall yet (no accepted fix since arming): *station 
            (core.station: eq. 7 on the dead-reckoned drift beyond 0.1 m, with integral
            action, so a current does not carry it away), yaw rate held at zero (or
            ``search_yaw_rate_deg_s`` if set).
-SERVOING   armed with a credible wall: eqs. 7 and 8 on the fused estimate.
+SERVOING   armed with a credible wall: eqs. 7 and 8 on the fused estimate. In every mode the
+           sonar outranks an estimate it contradicts (``ModeLadder._sonar_outranks``): a
+           strong fix (2 x ``min_inliers``) the gate rejects only for disagreeing with the
+           estimate (its innovation or jump) is taken, the estimate restarted on it, with a
+           warning, when it puts the wall nearer than the estimate and than the hold-off
+           distance (a wrong near fix only moves the vehicle away), or when the estimate
+           rests on one unconfirmed fix (the first since arming, none agreeing with it yet).
 WALL END   the visible wall ends within ``wall_end_lookahead_m`` (1.5 m) in the direction of
            travel (the fixes see past that end for ``wall_end_seen_s``, 0.9 s: 3 fixes in a
            row at 2 Hz, whatever a fix is: a frame, a Ping360 sweep), or a wall across the
@@ -58,7 +64,8 @@ TOO NEAR   the wall may be nearer than ``min_standoff_m`` (1.0 m): the standoff 
            (SERVOING, the ladder takes over), or once clear of the wall (estimated x >=
            max(x_d, standoff + 0.2 m) and opening): FAILSAFE, disarmed. Never disarmed
            nearer: a vehicle left to drift there keeps its momentum into the wall.
-LOST WALL  armed, no accepted fix for ``lost_wall_timeout_s``: the last known wall held on
+LOST WALL  armed, no accepted fix for ``lost_wall_timeout_s`` (the reason names a last fix the
+           gate rejected for disagreeing with the estimate): the last known wall held on
            dead reckoning -- eqs. 7-8 (the wall modes' own law, its integrators running, so
            that a steady current is cancelled as in SERVOING: the distance integrator holds
            its force when the wall is lost) on the dead-reckoned x, psi and the depth, holding
@@ -442,7 +449,7 @@ TRANSITIONS: tuple[Transition, ...] = (
                does='station keeping',
                sketch='complete', guard='ident_complete', settles=True),
     Transition((M.DISARMED, M.SEARCHING), M.SERVOING, 'acquire',
-               when='the first accepted fix since arming, the estimate valid ("wall acquired")',
+               when='the first accepted fix since arming, the estimate valid ("wall acquired"); until a fix agrees with it the estimate is unconfirmed, and a strong fix (2 x `min_inliers`) the gate rejects against it is taken instead, the estimate restarted on it (a warning "fix at 0.50 s taken against the estimate: 202 inliers at 3.96 m against an estimate resting on one unconfirmed fix ...": one ghost frame does not lock the sonar out)',
                does='eqs. 7-8 on the fused estimate',
                sketch='first accepted fix', frm_text='SEARCHING', guard='wall_acquired'),
     Transition((M.DISARMED,), M.SEARCHING, 'acquire',
@@ -466,7 +473,7 @@ TRANSITIONS: tuple[Transition, ...] = (
                guard='lost_alarm_due', enter='raise_lost_level', level='alarm',
                alert_text='{reason}'),
     Transition(WALL, M.LOST_WALL, 'wall lost',
-               when='no accepted fix for `lost_wall_timeout_s` (3 s) or the estimate invalid',
+               when='no accepted fix for `lost_wall_timeout_s` (3 s) or the estimate invalid; the last fix a strong one the gate rejected for disagreeing with the estimate: "no accepted fix for 3.0 s: the estimate disagrees with the sonar (the last fix, 161 inliers at 2.75 m, rejected: innovation 6526.4 > chi2 9.21)"',
                does="the last known wall held on dead reckoning: eqs. 7-8 (the wall modes' law, `Engine._follow`) on the dead-reckoned x, psi and z with the integrators running (the distance integrator holds a steady current's force from SERVOING on), holding `max(x_d, min_standoff_m + 0.5 m + 2 sigma_x)` (`core.control.hold_off_distance`: it backs off 2 cm/s once 2 sigma_x outgrows x_d - 1.5 m), psi_d, z_d, no along-wall motion. Without dead reckoning (`core.fusion.Estimate.dead_reckoning` false: DVL or gyro lost; the navigation FAILSAFE follows) station keeping as SEARCHING",
                sketch='no accepted fix for 3 s, or the estimate invalid: eqs. 7-8 on dead reckoning', frm_text='any of SERVOING, WALL END, CORNER, TOO NEAR',
                guard='wall_lost'),
@@ -481,7 +488,7 @@ TRANSITIONS: tuple[Transition, ...] = (
                sketch='x - 2 sigma_x >= 1.2 m (the lost-wall clock runs on)', frm_text='TOO NEAR (on dead reckoning)',
                guard='dead_reckoned_backed_off', level='info'),
     Transition((M.SERVOING, M.WALL_END, M.CORNER, M.TOO_NEAR), M.TOO_NEAR, 'wall',
-               when="the wall may be nearer than `min_standoff_m` (1.0 m, >= the detector's `min_range_m`): estimated `x - 2 sigma_x` below it (`core.control.nearest_wall`; `sigma_x` from `estimate.var_x`, 2 cm at a fix, growing 1 cm/s of dead reckoning); in TOO NEAR, below the standoff + 0.2 m (it stays)",
+               when="the wall may be nearer than `min_standoff_m` (1.0 m, >= the detector's `min_range_m`): estimated `x - 2 sigma_x` below it (`core.control.nearest_wall`; `sigma_x` from `estimate.var_x`, 2 cm at a fix, growing 1 cm/s of dead reckoning); in TOO NEAR, below the standoff + 0.2 m (it stays). The sonar outranks an estimate that puts the wall too far: a strong fix (2 x `min_inliers`) the gate rejects only for disagreeing with the estimate (its innovation or jump) that puts the wall nearer than the estimate and than the hold-off distance is taken, the estimate restarted on it (a warning \"fix at 3.50 s taken against the estimate: 194 inliers put the wall 2.33 m away, nearer than the estimate's 5.20 m and the 2.50 m held: near the wall the sonar outranks the estimate ...\"), so that this rule and LOST WALL's judge the wall the sonar sees",
                does='eqs. 7-8 with `ydot_d` 0 back off to x_d (an x_d below the standoff is refused)',
                sketch='x - 2 sigma_x < 1.0 m (min_standoff_m): back off, no along-wall motion', frm_text='SERVOING, WALL END, CORNER',
                guard='within_standoff', settles=True),
