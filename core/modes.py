@@ -28,8 +28,9 @@ SERVOING   armed with a credible wall: eqs. 7 and 8 on the fused estimate. In ev
            sonar outranks an estimate it contradicts (``ModeLadder._sonar_outranks``): a
            strong fix (2 x ``min_inliers``) the gate rejects only for disagreeing with the
            estimate (its innovation or jump) is taken, the estimate restarted on it, with a
-           warning, when it puts the wall nearer than the estimate and than the hold-off
-           distance (a wrong near fix only moves the vehicle away), or when the estimate
+           warning, when it puts the wall nearer than the hold-off distance and nearer than
+           the estimate by more than ``max_jump_x_m`` (a wrong near fix only moves the
+           vehicle away), or when the estimate
            rests on one unconfirmed fix (the first since arming, none agreeing with it yet).
 WALL END   the visible wall ends within ``wall_end_lookahead_m`` (1.5 m) in the direction of
            travel (the fixes see past that end for ``wall_end_seen_s``, 0.9 s: 3 fixes in a
@@ -488,7 +489,7 @@ TRANSITIONS: tuple[Transition, ...] = (
                sketch='x - 2 sigma_x >= 1.2 m (the lost-wall clock runs on)', frm_text='TOO NEAR (on dead reckoning)',
                guard='dead_reckoned_backed_off', level='info'),
     Transition((M.SERVOING, M.WALL_END, M.CORNER, M.TOO_NEAR), M.TOO_NEAR, 'wall',
-               when="the wall may be nearer than `min_standoff_m` (1.0 m, >= the detector's `min_range_m`): estimated `x - 2 sigma_x` below it (`core.control.nearest_wall`; `sigma_x` from `estimate.var_x`, 2 cm at a fix, growing 1 cm/s of dead reckoning); in TOO NEAR, below the standoff + 0.2 m (it stays). The sonar outranks an estimate that puts the wall too far: a strong fix (2 x `min_inliers`) the gate rejects only for disagreeing with the estimate (its innovation or jump) that puts the wall nearer than the estimate and than the hold-off distance is taken, the estimate restarted on it (a warning \"fix at 3.50 s taken against the estimate: 194 inliers put the wall 2.33 m away, nearer than the estimate's 5.20 m and the 2.50 m held: near the wall the sonar outranks the estimate ...\"), so that this rule and LOST WALL's judge the wall the sonar sees",
+               when="the wall may be nearer than `min_standoff_m` (1.0 m, >= the detector's `min_range_m`): estimated `x - 2 sigma_x` below it (`core.control.nearest_wall`; `sigma_x` from `estimate.var_x`, 2 cm at a fix, growing 1 cm/s of dead reckoning); in TOO NEAR, below the standoff + 0.2 m (it stays). The sonar outranks an estimate that puts the wall too far: a strong fix (2 x `min_inliers`) the gate rejects only for disagreeing with the estimate (its innovation or jump) that puts the wall nearer than the hold-off distance and nearer than the estimate by more than `max_jump_x_m` (0.5 m) is taken, the estimate restarted on it (a warning \"fix at 3.50 s taken against the estimate: 194 inliers put the wall 2.33 m away, nearer than the estimate's 5.20 m and the 2.50 m held: near the wall the sonar outranks the estimate ...\"), so that this rule and LOST WALL's judge the wall the sonar sees",
                does='eqs. 7-8 with `ydot_d` 0 back off to x_d (an x_d below the standoff is refused)',
                sketch='x - 2 sigma_x < 1.0 m (min_standoff_m): back off, no along-wall motion', frm_text='SERVOING, WALL END, CORNER',
                guard='within_standoff', settles=True),

@@ -89,23 +89,34 @@ def _alerts(monkeypatch, ghosts: int, duration: float) -> tuple[list, Engine]:
     return log.alerts, eng
 
 
-@pytest.mark.parametrize("stretch", [False, True])
-def test_one_ghost_as_the_first_fix_is_outranked_by_the_next(monkeypatch, stretch):
-    s = _summary(monkeypatch, 1, stretch, 20.0)
-    assert s["collisions"] == 0 and s["failure"] is None
-    assert [m[1] for m in s["mode_changes"]] == ["SEARCHING", "SERVOING"]
-    # the next fix (0.72 s) outranked the ghost's estimate: no fix rejected, the wall kept at
-    # x_d 2.5 m (closest 2.48 m; without the rule 0.00 m, contacts from 7.8 s)
-    assert s["fixes_rejected"] == 0
-    assert s["min_wall_distance_m"] > 2.3
+def _flown(monkeypatch, ghosts: int, stretch: bool) -> dict:
+    """The summary of 20 s with ``ghosts``; stretched, the same as per tick."""
+    s = _summary(monkeypatch, ghosts, stretch, 20.0)
     if stretch:
         monkeypatch.undo()
-        assert s == _summary(monkeypatch, 1, False, 20.0)
+        assert s == _summary(monkeypatch, ghosts, False, 20.0)
+    assert s["collisions"] == 0 and s["failure"] is None
+    return s
+
+
+def _taken(monkeypatch, ghosts: int, duration: float) -> tuple[list, Engine]:
+    """The warnings of fixes taken against the estimate in :func:`_alerts`' flight, the engine."""
+    alerts, eng = _alerts(monkeypatch, ghosts, duration)
+    return [a for a in alerts if "taken against the estimate" in a[2]], eng
+
+
+@pytest.mark.parametrize("stretch", [False, True])
+def test_one_ghost_as_the_first_fix_is_outranked_by_the_next(monkeypatch, stretch):
+    s = _flown(monkeypatch, 1, stretch)
+    assert [m[1] for m in s["mode_changes"]] == ["SEARCHING", "SERVOING"]
+    # the next fix (captured 0.50 s) outranked the ghost's estimate: no fix rejected, the wall
+    # kept at x_d 2.5 m (closest 2.48 m; without the rule 354 contacts from 6.47 s)
+    assert s["fixes_rejected"] == 0
+    assert s["min_wall_distance_m"] > 2.3
 
 
 def test_one_ghost_alert_names_the_unconfirmed_estimate(monkeypatch):
-    alerts, eng = _alerts(monkeypatch, 1, 1.0)
-    taken = [a for a in alerts if "taken against the estimate" in a[2]]
+    taken, eng = _taken(monkeypatch, 1, 1.0)
     assert len(taken) == 1
     t, level, text = taken[0]
     assert level == "warning" and 0.5 < t < 1.0
@@ -117,8 +128,7 @@ def test_one_ghost_alert_names_the_unconfirmed_estimate(monkeypatch):
 
 @pytest.mark.parametrize("stretch", [False, True])
 def test_two_agreeing_ghosts_the_near_sonar_outranks_a_confirmed_estimate(monkeypatch, stretch):
-    s = _summary(monkeypatch, 2, stretch, 20.0)
-    assert s["collisions"] == 0 and s["failure"] is None
+    s = _flown(monkeypatch, 2, stretch)
     modes = s["mode_changes"]
     assert [m[1] for m in modes] == ["SEARCHING", "SERVOING", "LOST WALL", "SERVOING"]
     # LOST WALL names the true cause: the sonar sees a wall the estimate disagrees with
@@ -126,17 +136,13 @@ def test_two_agreeing_ghosts_the_near_sonar_outranks_a_confirmed_estimate(monkey
     assert lost.startswith("no accepted fix for 3.0 s: the estimate disagrees with the sonar "
                            "(the last fix, ") and "rejected: innovation " in lost
     assert modes[3][2] == "wall reacquired"
-    # closest 1.65 m (without the rule: the run hit the wall)
+    # closest 1.65 m (without the rule 660 contacts from 6.52 s)
     assert s["min_wall_distance_m"] > 1.4
-    if stretch:
-        monkeypatch.undo()
-        assert s == _summary(monkeypatch, 2, False, 20.0)
 
 
 def test_two_ghosts_alert_names_the_near_sonar(monkeypatch):
-    alerts, eng = _alerts(monkeypatch, 2, 4.0)
-    taken = [a for a in alerts if "taken against the estimate" in a[2]]
-    assert taken, alerts
+    taken, eng = _taken(monkeypatch, 2, 4.0)
+    assert taken
     text = taken[0][2]
     assert "nearer than the estimate's" in text and "near the wall the sonar outranks" in text
     assert eng.mode == "SERVOING"

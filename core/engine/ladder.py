@@ -418,10 +418,11 @@ class ModeLadder:
         and in a stretch): a strong fix rejected only for disagreeing with the estimate
         (:func:`contradicts`) that
 
-        - puts the wall nearer than the estimate does and nearer than the distance the
-          engine holds (the hold-off distance, ``max(x_d, min_standoff_m + 0.5 m + 2
-          sigma_x)``: ``LostWall._hold_off_m``): an estimate that puts the wall too far
-          drives the vehicle into it, a wrong near fix only away from it; or
+        - puts the wall nearer than the distance the engine holds (the hold-off distance,
+          ``max(x_d, min_standoff_m + 0.5 m + 2 sigma_x)``: ``LostWall._hold_off_m``) and
+          nearer than the estimate by more than the detector's ``max_jump_x_m`` (a
+          disagreement no noise explains): an estimate that puts the wall too far drives the
+          vehicle into it, a wrong near fix only away from it; or
         - contradicts an estimate resting on one unconfirmed fix: the last fix the gate
           accepted had nothing to be compared with (the first since arming: its ``nis``
           NaN) and none has agreed with it since. One frame (a multipath ghost) does not
@@ -433,7 +434,8 @@ class ModeLadder:
             return fix
         est = self.estimate
         last = self.detector.last_accepted
-        if est is not None and fix.x < est.x and fix.x < self._hold_off_m(est):
+        if est is not None and fix.x < self._hold_off_m(est) and (
+                est.x - fix.x > self.detector.config.max_jump_x_m):
             why = (f"{fix.inliers} inliers put the wall {fix.x:.2f} m away, nearer than the "
                    f"estimate's {est.x:.2f} m and the {self._hold_off_m(est):.2f} m held: near "
                    f"the wall the sonar outranks the estimate")
