@@ -10,9 +10,10 @@ in every frame, and the standoff rule, which reads the estimate, never fired.
 
 - One ghost: the next strong fix outranks the estimate resting on one unconfirmed fix; no
   fix is rejected, SERVOING throughout (without the rule: the run hit the wall).
-- Two agreeing ghosts (a confirmed wrong estimate): LOST WALL names the disagreeing sonar, and
-  the first strong fix nearer than the estimate and the hold-off distance outranks it (without
-  the rule: the run hit the wall).
+- Two agreeing ghosts (a confirmed wrong estimate): the gate's own re-acquisition restarts
+  the estimate on the sonar after reacquire_frames refused fixes agree; with it off, LOST WALL
+  names the disagreeing sonar and the first strong fix nearer than the hold-off distance and
+  the estimate outranks it (without the rule: the run hit the wall).
 
 Each flown per tick and in compiled stretches (``sim.stretch``): the same summary.
 """
@@ -30,6 +31,7 @@ from core.engine import Engine
 from core.engine.config import COMPARISON_REJECTIONS, STRONG_FIX_FACTOR
 from core.engine.ladder import contradicts
 from core.recording import EngineRecorder
+import sim.experiments.run as run_mod
 from sim.experiments.run import run_scenario
 from sim.scenario import PAPER_CALM, build, parse_scenario
 
@@ -56,8 +58,19 @@ def _haunted(monkeypatch, ghosts: int) -> None:
     monkeypatch.setattr(WallDetector, "judge", haunted)
 
 
-def _summary(monkeypatch, ghosts: int, stretch: bool, duration: float) -> dict:
+def _gateless(cfg):
+    """``cfg`` with the gate's own re-acquisition off (``reacquire_frames`` 0: no run of
+    agreeing refused fixes is accepted, core.detect.gating): the engine's rule alone."""
+    return dataclasses.replace(cfg, detector=cfg.detector.replace(reacquire_frames=0))
+
+
+def _summary(monkeypatch, ghosts: int, stretch: bool, duration: float,
+             gate_reacquires: bool = True) -> dict:
     _haunted(monkeypatch, ghosts)
+    if not gate_reacquires:
+        built = run_mod.build
+        monkeypatch.setattr(run_mod, "build", lambda *a, **k: (
+            lambda sim, link, cfg: (sim, link, _gateless(cfg)))(*built(*a, **k)))
     sc = parse_scenario(GHOST_CURRENT, "ghost-current", "test")
     s = run_scenario(sc, duration=duration, fidelity="fix", stretch=stretch,
                      keep_series=False)["summary"]
@@ -75,11 +88,13 @@ class Log(EngineRecorder):
             self.alerts.append((t, payload["level"], payload["text"]))
 
 
-def _alerts(monkeypatch, ghosts: int, duration: float) -> tuple[list, Engine]:
+def _alerts(monkeypatch, ghosts: int, duration: float,
+            gate_reacquires: bool = True) -> tuple[list, Engine]:
     """The same flight per tick on the engine (a recorder: no stretch), its alerts."""
     _haunted(monkeypatch, ghosts)
     simulator, link, cfg = build(parse_scenario(GHOST_CURRENT, "ghost-current", "test"), None,
                                  "fix")
+    cfg = cfg if gate_reacquires else _gateless(cfg)
     log = Log()
     eng = Engine(link, cfg, recorder=log)
     assert eng.command({"op": "arm"})["ok"]
@@ -89,19 +104,20 @@ def _alerts(monkeypatch, ghosts: int, duration: float) -> tuple[list, Engine]:
     return log.alerts, eng
 
 
-def _flown(monkeypatch, ghosts: int, stretch: bool) -> dict:
+def _flown(monkeypatch, ghosts: int, stretch: bool, gate_reacquires: bool = True) -> dict:
     """The summary of 20 s with ``ghosts``; stretched, the same as per tick."""
-    s = _summary(monkeypatch, ghosts, stretch, 20.0)
+    s = _summary(monkeypatch, ghosts, stretch, 20.0, gate_reacquires)
     if stretch:
         monkeypatch.undo()
-        assert s == _summary(monkeypatch, ghosts, False, 20.0)
+        assert s == _summary(monkeypatch, ghosts, False, 20.0, gate_reacquires)
     assert s["collisions"] == 0 and s["failure"] is None
     return s
 
 
-def _taken(monkeypatch, ghosts: int, duration: float) -> tuple[list, Engine]:
+def _taken(monkeypatch, ghosts: int, duration: float,
+           gate_reacquires: bool = True) -> tuple[list, Engine]:
     """The warnings of fixes taken against the estimate in :func:`_alerts`' flight, the engine."""
-    alerts, eng = _alerts(monkeypatch, ghosts, duration)
+    alerts, eng = _alerts(monkeypatch, ghosts, duration, gate_reacquires)
     return [a for a in alerts if "taken against the estimate" in a[2]], eng
 
 
@@ -127,8 +143,18 @@ def test_one_ghost_alert_names_the_unconfirmed_estimate(monkeypatch):
 
 
 @pytest.mark.parametrize("stretch", [False, True])
-def test_two_agreeing_ghosts_the_near_sonar_outranks_a_confirmed_estimate(monkeypatch, stretch):
+def test_two_agreeing_ghosts_the_gate_reacquires_on_the_sonar(monkeypatch, stretch):
+    """A confirmed wrong estimate: the gate's own re-acquisition (more than reacquire_frames
+    refused fixes agreeing) restarts it before the wall is near (closest 2.38 m)."""
     s = _flown(monkeypatch, 2, stretch)
+    assert [m[1] for m in s["mode_changes"]] == ["SEARCHING", "SERVOING"]
+    assert s["min_wall_distance_m"] > 2.3
+
+
+@pytest.mark.parametrize("stretch", [False, True])
+def test_two_agreeing_ghosts_the_near_sonar_outranks_a_confirmed_estimate(monkeypatch, stretch):
+    """The same with the gate's re-acquisition off: the near rule alone keeps it off."""
+    s = _flown(monkeypatch, 2, stretch, gate_reacquires=False)
     modes = s["mode_changes"]
     assert [m[1] for m in modes] == ["SEARCHING", "SERVOING", "LOST WALL", "SERVOING"]
     # LOST WALL names the true cause: the sonar sees a wall the estimate disagrees with
@@ -141,7 +167,7 @@ def test_two_agreeing_ghosts_the_near_sonar_outranks_a_confirmed_estimate(monkey
 
 
 def test_two_ghosts_alert_names_the_near_sonar(monkeypatch):
-    taken, eng = _taken(monkeypatch, 2, 4.0)
+    taken, eng = _taken(monkeypatch, 2, 4.0, gate_reacquires=False)
     assert taken
     text = taken[0][2]
     assert "nearer than the estimate's" in text and "near the wall the sonar outranks" in text
