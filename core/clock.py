@@ -62,14 +62,14 @@ def run_lockstep(engine: Any, simlink: Any, duration: float,
 
 
 #: the engine's parts whose compiled kernels a real-time loop loads before its first tick
-WARM_PARTS = ("detector", "follower", "surge_monitor")
+WARM_PARTS = ("detector", "follower", "surge_monitor", "fusion")
 
 
 def warm_engine(engine: Any, parts: tuple[str, ...] = WARM_PARTS) -> None:
     """Load the engine's compiled kernels from numba's cache before a real-time loop's first
     tick, so that none loads (~10-20 ms CPU each, up to a whole 50 Hz period) mid-trial: each
     of :data:`WARM_PARTS`' ``warm()`` (:meth:`core.detect.detector.WallDetector.warm`,
-    :meth:`core.control.WallFollower.warm`, :meth:`core.actuator_monitor.SurgeResponseMonitor.warm`),
+    :meth:`core.control.WallFollower.warm`, :meth:`core.actuator_monitor.SurgeResponseMonitor.warm`, :meth:`core.fusion.WallEstimator.warm`),
     each on throwaway copies, the engine's own state untouched. ``parts``: a subset (a
     lockstep run at fix fidelity has no image frames to detect: its detector's kernels unused)."""
     for part in parts:

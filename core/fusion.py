@@ -980,6 +980,13 @@ class WallEstimator:
         """The ring twice as long, the history at its start."""
         self._ticks = self._ticks
 
+    def warm(self) -> None:
+        """Load the intake's compiled rule that the Python intake calls compiled
+        (:func:`intake_dvl`, its physics gate inside) from numba's cache, on a throwaway state:
+        a real-time loop must not load it at its first DVL sample (core.clock.warm_engine,
+        tests/test_realtime_warm)."""
+        intake_dvl(np.zeros(_N_STATE), 0.0, 0.0, 0.0, 0.0, True)
+
     # ---------------------------------------------------------------------- intake
     def on_dvl(self, s: DvlSample) -> bool:
         """Latest-value intake of a DVL sample (an invalid one starts the hold timer; one the

@@ -166,23 +166,25 @@ def test_a_dvl_giving_only_implausible_samples_goes_stale():
 
 # -- the surge fault's cut and the sonar --------------------------------------------------
 
-def test_surge_fault_is_not_cut_while_the_sonar_disagrees():
+def test_dvl_spike_that_fools_the_surge_monitor_is_overruled_by_the_sonar_near_the_wall():
     # three DVL samples of u -1.4 m/s at 10 s (each within the vehicle's physics: taken; the
-    # true one after them is not, +1.74 m/s in 0.2 s): the estimate runs 1 m off the wall, the
-    # surge monitor reads "pushed astern, opening at 0.36 m/s at 3.15 m"; the sonar's strong
-    # fixes, rejected by the innovation gate, see the wall at 2.16 m. Before: FAILSAFE,
-    # disarmed at 11.58 s, and the current drifted the hull onto the wall from 22.17 s (155
-    # contacts by 30 s)
+    # true one after them is not, +1.74 m/s in 0.2 s): the estimate runs 1 m off the wall and
+    # the surge monitor would read "pushed astern, opening". Before the session-15 mends:
+    # FAILSAFE, disarmed at 11.58 s, and the current drifted the hull onto the wall from
+    # 22.17 s (155 contacts by 30 s). Now the sonar's strong fix, which the innovation gate
+    # rejects against the wrong estimate, puts the wall nearer than the distance held: the
+    # sonar outranks the estimate (ModeLadder._sonar_outranks) before the surge monitor's
+    # verdict, so neither the alarm nor the cut comes (the surge cut's own sonar guard,
+    # evasion.sonar_disagrees, is the second line behind it, for a fix beyond the distance held)
     def change(eng, samples):
         return [dataclasses.replace(s, u=-1.4) if type(s) is DvlSample and 10.0 <= s.t < 10.5
                 else s for s in samples]
     eng, sim, closest, _, ticks = fly(28.0, change)
     assert not sim.contacts and closest > 1.0
     assert FAILSAFE not in {m for m, _ in ticks}
-    alarm = [a["text"] for a in eng.alerts if a["level"] == "alarm"][0]
-    assert alarm.startswith("surge not responding at 3.15 m from the wall")
-    assert "; the sonar disagrees: a fix at 2.16 m (256 inliers) rejected" in alarm
-    assert alarm.endswith("the DVL's velocity or the estimate is wrong, not disarmed")
+    assert not [a for a in eng.alerts if a["level"] == "alarm"]
+    taken = [a["text"] for a in eng.alerts if "the sonar outranks the estimate" in a["text"]]
+    assert len(taken) == 1 and taken[0].startswith("fix at 10.50 s taken against the estimate: 256 inliers")
 
 
 # -- the depth gate -------------------------------------------------------------------------

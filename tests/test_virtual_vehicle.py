@@ -177,7 +177,11 @@ def test_pd6_dvl_served_and_decoded_through_the_link_file(tmp_path):
         v.close()
 
 
-def test_gyro_unplugged_while_servoing_engine_failsafes_and_thrust_goes_to_zero(veh):
+def test_gyro_unplugged_while_servoing_failsafes_keeping_clear_on_the_sonar_then_disarm_zeroes_the_wire(veh):
+    # the navigation FAILSAFE keeps clear of the wall on the sonar while its fixes arrive (a
+    # vehicle with zero thrust in a current drifts onto the wall it still sees: session 15's
+    # review, finding 3; zero thrust once the sonar is gone too: tests/test_nav_failsafe.py);
+    # the operator's disarm then puts neutral on the wire
     import threading
 
     from core.clock import run_realtime
@@ -198,6 +202,9 @@ def test_gyro_unplugged_while_servoing_engine_failsafes_and_thrust_goes_to_zero(
         t_gyro = hw.devices["gyro"].health.last_t  # its last sample, on the engine's clock
         t_failsafe = next(a["t"] for a in eng.alerts if a["text"].startswith("FAILSAFE"))
         assert t_failsafe - t_gyro < 1.6  # nav_stale_timeout_s 1 s + a tick
+        assert "keeping clear of the wall on the sonar" in eng.mode_reason, eng.mode_reason
+        assert eng.armed
+        assert eng.command({"op": "disarm"})["ok"]
         assert wait_for(lambda: veh.mav.manual == (0, 0, 500, 0), 1.0)  # neutral on the wire
         assert wait_for(lambda: not np.any(veh.simulator.tau_command), 1.0)
     finally:

@@ -13,6 +13,7 @@ from core.control import evasion_control, evasion_heading, saturate
 from core.fossen import wrap
 from core.fusion import Estimate, distance_rate
 from core.engine.config import DVL_FRESH_S, EVADE_SIDE_DEG, TOO_NEAR_HYSTERESIS_M
+from core.engine.ladder import contradicts
 from core.engine.machine import (TICK_LOOKS, Calm, EvasionState, FailsafeState, Situation,
                                  action, guard, quiet)
 from core.engine.telemetry import _finite
@@ -28,16 +29,16 @@ SONAR_AGREES_S = 1.0
 def sonar_disagrees(e, s: Situation) -> str | None:
     """Before the surge fault cuts the thrust on the estimate's word (clear of the wall,
     opening: the DVL's velocity), the sonar must not disagree: the newest fix, captured
-    within :data:`SONAR_AGREES_S`, strong (twice the detector's ``min_inliers``) and rejected
-    by the innovation gate, says the estimate is not where the wall is. A DVL sample gone
+    within :data:`SONAR_AGREES_S`, one that contradicts the estimate (``ladder.contradicts``:
+    strong, rejected by the innovation gate or the jump rule alone), says the estimate is not
+    where the wall is. A DVL sample gone
     wrong moves the estimate and feeds the monitor alike ("pushed astern, opening"), while
     the sonar still sees the wall where it is. Returns why the sonar disagrees; None when it
     does not (its fixes accepted: the estimate's distance and its rate agree with them) or
     has no fresh strong fix (the monitor's word stands, as before)."""
     fix = e.last_fix
-    if (fix is None or fix.accepted or not math.isfinite(fix.x) or not math.isfinite(fix.t)
-            or s.t - fix.t > SONAR_AGREES_S
-            or fix.inliers < 2 * e.detector.config.min_inliers):
+    if (fix is None or not math.isfinite(fix.t) or s.t - fix.t > SONAR_AGREES_S
+            or not contradicts(e, fix)):
         return None
     return (f"the sonar disagrees: a fix at {fix.x:.2f} m ({fix.inliers} inliers) rejected "
             f"against the estimate's {s.est.x:.2f} m ({fix.reason}): the DVL's velocity or "

@@ -517,7 +517,7 @@ def _run(scenario: Any, seed: int | None, duration: float | None, record: str | 
     # the engine's compiled kernels loaded before the loop is timed (start-up, not the loop:
     # bench/bench_startup.py measures it), as a real-time loop loads them before its first
     # tick; at fix fidelity no image is detected, so the detector's are left unloaded
-    warm_engine(engine, WARM_PARTS if fidelity == "image" else ("follower", "surge_monitor"))
+    warm_engine(engine, WARM_PARTS if fidelity == "image" else ("follower", "surge_monitor", "fusion"))
     w0, c0 = time.perf_counter(), time.process_time()
     try:
         # (an identification run: every tick per tick, from the start; a recorded one's
