@@ -106,7 +106,10 @@ def test_garbage_json_lines_and_br_frames_on_the_live_links_are_counted_and_refu
         assert wait_for(lambda: all(not h.stale and h.connected for h in hw.health().values()), WAIT_S)
         # SEARCHING, or SERVOING once the Ping360's sweeps found the tank's wall: no FAILSAFE
         assert engine.mode in (SEARCHING, SERVOING) and engine.armed and veh.mav.armed
-        assert abs(engine.estimate.z - cfg.setpoint.z_d) < 0.1
+        # the depth held within 0.1 m of z_d (waited on: under CI's load the descent to z_d
+        # may still be settling when the conditions above first hold; once read at that instant,
+        # 0.114 m failed one CI run)
+        assert wait_for(lambda: abs(engine.estimate.z - cfg.setpoint.z_d) < 0.1, WAIT_S), engine.estimate
         # the out-of-physics report reached the operator as a refusal naming the bound
         alerts = " | ".join(a["text"] for a in engine.alerts)
         assert "dvl:" in alerts and "3.75" in alerts, alerts
