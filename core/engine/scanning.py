@@ -16,7 +16,10 @@ wall's ends judged on each beam's own ray from where the head was, past
 and the fix goes the way an imaging frame's goes (:meth:`Engine._take_fix`): the wall's end,
 a corner, the innovation gate, the estimate restarted on it. With ``"beam"`` the sweep's fix
 reads the situation only, and restarts the estimate only when the beams have not kept it
-(no per-beam update for a sweep period: searching, or after a lost wall). Sweeps refused by the
+(no per-beam update for a sweep period: searching, or after a lost wall), or when it disputes
+the estimate they keep (re-acquired against it, or refused for disagreeing with it alone:
+:meth:`Scanning._sweep_disputes`; the per-beam gate alone would lock the sonar out of a wrong
+estimate). Sweeps refused by the
 innovation gate alone, ``reacquire_frames`` in a row and agreeing with each other, are taken
 without the prediction (:meth:`Scanning._reacquire`).
 
@@ -38,7 +41,7 @@ from core.detect.scan import (GRAD, Odometry, Return, ScanPlan, ScanPlanner, bea
 from core.fossen import wrap
 from core.fusion import BeamUpdater
 from core.modes import CORNER, FAILSAFE, SERVOING, TOO_NEAR, WALL_END
-from core.engine.config import WALL_END_HYSTERESIS_M
+from core.engine.config import COMPARISON_REJECTIONS, WALL_END_HYSTERESIS_M
 from core.engine.sweep import SweepTrace
 
 #: modes whose sweep is the narrow one about the wall normal
@@ -202,12 +205,45 @@ class Scanning:
             self.fixes_rejected += 1
             self._alert("warning", f"sonar sweep at {t_ref:.2f} s rejected: {exc}")
             return
+        judged = fix
         fix = self._reacquire(fix, pts, t_ref, brg, r_max, n_end, rays)
         self.sweeps += 1
-        # "beam": the beams keep the estimate; the sweep restarts it only when they have not
+        # "beam": the beams keep the estimate; the sweep restarts it only when they have not,
+        # or when it disputes the estimate they keep (_sweep_disputes)
         apply = cfg.fix != "beam" or self.fusion.fix_age(t_ref) > max(1.0 / cfg.rate_hz, 1.0) \
-            or self.beam_updater.P is None
+            or self.beam_updater.P is None or self._sweep_disputes(fix, fix is not judged, pred)
         self._take_fix(fix, None, apply=apply)
+
+    def _sweep_disputes(self, fix, retaken: bool, pred: tuple[float, float] | None) -> bool:
+        """With ``scan.fix = "beam"``: the sweep's ``fix`` disputes the estimate the beams keep,
+        so it is applied (restarting the estimate and the per-beam covariance) although beams
+        were fused within the last second.
+
+        The per-beam gate (``beam_gate_chi2``) judges each beam against that estimate alone.
+        Once the estimate is wrong with a small variance it refuses the beams that see the
+        true wall, while the few whose range the wrong estimate happens to explain still pass
+        and keep the fix's age young, so the sweeps' verdict (read for the situation only)
+        never reached the estimate: bluerov2-wall with its estimate knocked 20 deg off, in a
+        current into the wall, re-acquired the wall on 5 sweep runs in 12 s, each read and
+        dropped, the vehicle 17 deg off the wall all along. The sweep disputes when it was
+
+        - taken after a re-acquisition (``retaken``: :meth:`_reacquire`'s run of sweeps; or
+          the gate's own rule for refused fixes that agree, core.detect.gating, seen as an
+          accepted fix whose innovation is beyond ``innovation_chi2`` or whose pose is beyond
+          the jump limits from the prediction ``pred``);
+        - refused only for disagreeing with the estimate (``COMPARISON_REJECTIONS``): then
+          :meth:`Engine._take_fix` asks whether the sonar outranks the estimate
+          (``ladder.contradicts``, the one rule for frames and sweeps), else counts it
+          rejected as before."""
+        if not fix.accepted:
+            return fix.reason.startswith(COMPARISON_REJECTIONS)
+        if retaken:
+            return True
+        dcfg = self.detector.config
+        if dcfg.innovation_chi2 > 0.0 and math.isfinite(fix.nis) and fix.nis > dcfg.innovation_chi2:
+            return True
+        return pred is not None and (abs(fix.x - pred[0]) > dcfg.max_jump_x_m or abs(wrap(
+            fix.psi - pred[1])) > math.radians(dcfg.max_jump_psi_deg))
 
     def _reacquire(self, fix, pts, t_ref: float, brg, r_max: float, n_end: int | None = None,
                    rays=None):
