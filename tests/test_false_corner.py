@@ -194,10 +194,11 @@ def test_a_false_corner_reverted_in_corner_is_a_mode_change_with_its_reason():
 
 @pytest.mark.slow
 def test_image_campaign_run_105_touches_no_wall(data_dir):
-    """Run 105 itself at image fidelity (300 s, ~40 s of CPU): its one frame's false second
-    line (149.5 s, 20 inliers) turns nothing, no contact, the closest approach that of the
-    straight wall's servoing. On e716f5a: CORNER at 149.7 s onto the phantom, FAILSAFE at
-    182.5 s, 3 contacts from 264 s (closest 0.63 m)."""
+    """Run 105 itself at image fidelity (300 s, about 3 s of CPU; 4.4 s for the whole pytest
+    process with its imports): its one frame's false second line (149.5 s, 20 inliers) turns
+    nothing, no contact, the closest approach that of the straight wall's servoing. On
+    e716f5a: CORNER at 149.7 s onto the phantom, FAILSAFE at 182.5 s, 3 contacts from 264 s
+    (closest 0.63 m)."""
     from sim.experiments.run import run_scenario
     from sim.scenario import load_scenario
     s = run_scenario(load_scenario(data_dir / "run105.toml"), None, keep_series=False)["summary"]
