@@ -313,6 +313,27 @@ WATERLINKED_ALTITUDE = {
 #: its ping (2-15 Hz, so 0.5 s at most; 0.189 s in Water Linked's example), with a margin.
 WATERLINKED_LATENCY = Limit("time_of_transmission - time_of_validity", 0.0, 1.0, "s",
                             "a report leaves the DVL within a ping cycle (0.5 s at 2 Hz) of its ping")
+#: fom, m/s: the DVL's own figure of merit, "a measure of the accuracy of the velocities"
+#: (Water Linked's JSON protocol; the serial protocol's field of the same name), the velocity's
+#: standard error as the DVL judges it. A good bottom lock gives well under a millimetre a second
+#: (0.00016 m/s in Water Linked's JSON example; the simulated A50's sigma x sqrt(3), 0.0017 m/s);
+#: 0.05 m/s is half the 0.1 m/s current the station hold must hold against and twice the
+#: along-wall setpoint (0.025 m/s): a velocity that uncertain does not measure this vehicle's
+#: motion, whatever velocity_valid says.
+WATERLINKED_FOM = Limit("fom", 0.0, 0.05, "m/s",
+                        "a figure of merit beyond 0.05 m/s, half a 0.1 m/s current, is no velocity "
+                        "to hold station on")
+#: the covariance's diagonal, (m/s)^2: variances, never negative and no larger than the
+#: figure of merit's bound squared (a component's standard error within 0.05 m/s, as the fom's;
+#: its other entries, covariances, may be of either sign but are finite)
+WATERLINKED_VARIANCE = Limit("covariance diagonal", 0.0, WATERLINKED_FOM.hi ** 2, "(m/s)^2",
+                             "a variance is >= 0, and its standard error within the fom's 0.05 m/s")
+#: the report's ``time``, ms since the previous report: finite and never negative
+WATERLINKED_REPORT_TIME = Limit("time", 0.0, math.inf, "ms",
+                                "the time since the previous report is never negative")
+#: Valid beams a valid velocity needs: three of the A50's four transducers are the fewest that
+#: give the three velocity components (Water Linked: a velocity from 3 beams when one is lost)
+WATERLINKED_MIN_BEAMS = 3
 
 # ------------------------------------------------------------------------------------------
 # ArduSub's own navigation (docs/HARDWARE.md "A BlueROV2 on BlueOS"): the autopilot as gyro

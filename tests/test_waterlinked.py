@@ -3,6 +3,7 @@ value (tests/data/waterlinked/, NOTICE.md says where each is from), its bounds, 
 and the drivers over real TCP on loopback and a real pseudo-terminal."""
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import socket
@@ -326,18 +327,29 @@ def test_tcp_client_refuses_an_oversize_line_and_garbage_then_reads_on(wl):
 
 
 def test_serial_dvl_over_a_pty_decodes_wrz_and_refuses_a_bad_checksum(tmp_path, wl):
+    """The documented ``wrz`` example decodes, but its figures of merit are illustrative (fom
+    1.855 m/s, a variance of 1e9, status bit 0): its velocity is refused, named; the same
+    sentence with a good lock's fom and covariance gives its velocity."""
     dev = PtyDevice(tmp_path / "dvl")
     drv = WaterlinkedSerialDvl(str(tmp_path / "dvl"), model="a50")
     try:
         assert wait_for(lambda: drv.port.connected)
         good = (wl / "serial_examples.txt").read_bytes()
         bad = _lines(wl / "serial_examples.txt")[0].replace("0.120", "0.121").encode() + b"\r\n"
-        for k in range(0, len(good + bad), 17):
-            dev.write((bad + good)[k:k + 17])
+        example = W.decode_sentence(_lines(wl / "serial_examples.txt")[0])
+        locked = W.encode_wrz(dataclasses.replace(example, fom=0.002, covariance=(1e-6, 0, 0, 0, 1e-6, 0, 0, 0, 1e-6),
+                                                  status=0))
+        data = bad + good + locked
+        for k in range(0, len(data), 17):
+            dev.write(data[k:k + 17])
         assert wait_for(lambda: drv.position is not None and drv.position.ts == 49057.269)
-        (s,) = drv.drain()
+        assert wait_for(lambda: len(drv._samples) == 2)
+        refusal, s = drv.drain()
+        assert isinstance(refusal, DeviceRefusal) and refusal.device == "dvl"
+        assert ("(A50, status 0x01: bit 0 high temperature, thermal shutdown soon): fom: 1.855 is out of bounds "
+                "[0, 0.05] m/s") in refusal.text
         assert (s.u, s.v, s.w, s.altitude) == (0.120, -0.400, 2.000, 1.30)
-        assert drv.health.decode_errors == 1
+        assert drv.health.decode_errors == 2      # the bad checksum, the refused example
     finally:
         drv.close()
         dev.close()

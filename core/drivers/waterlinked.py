@@ -7,9 +7,13 @@ Each velocity report becomes a body-frame :class:`DvlSample` bounded by the mode
 (:func:`core.protocols.waterlinked.to_dvl_sample`, :mod:`core.limits`), stamped with its
 *ping* time: the arrival of its line minus the DVL's own ``time_of_transmission -
 time_of_validity``. A report outside the A50's or A125's bounds (or with a latency outside
-0-1 s) is refused: dropped, counted as a decode error and handed on as a
-:class:`core.messages.DeviceRefusal` for the operator, as every driver does. Dead-reckoning reports are kept in ``position`` (the last one);
-the DVL's high-temperature status bit is named in the health detail. A dropped or refused
+0-1 s), or a valid one of a quality the DVL itself calls poor (a figure of merit beyond 0.05
+m/s, a covariance not finite or a variance < 0 or beyond 0.05^2 (m/s)^2, fewer than three
+beams valid: :func:`core.protocols.waterlinked.check_quality`), is refused: dropped (a
+dropout: no velocity goes on), counted as a decode error named in the link's health and
+handed on as a :class:`core.messages.DeviceRefusal` for the operator, as every driver does.
+Dead-reckoning reports are kept in ``position`` (the last one); the DVL's status bits (high
+temperature, reserved ones) are named in the health detail. A dropped or refused
 connection is retried with backoff.
 
 Serial: the same reports as ``wrz`` sentences, read by :class:`WaterlinkedSerialDvl`.
@@ -32,9 +36,18 @@ from core.drivers.tcp import ReconnectingTcp
 from core.limits import OutOfBounds
 from core.messages import DvlSample
 from core.protocols.waterlinked import (
-    MODELS, TCP_PORT, WaterlinkedStream, WlPosition, WlResponse, WlVelocity, encode_command, to_dvl_sample,
+    MODELS, TCP_PORT, WaterlinkedStream, WlPosition, WlResponse, WlVelocity, encode_command, status_text,
+    to_dvl_sample,
 )
 from core.validate import choice, number
+
+def _note_status(health, rec: WlVelocity) -> None:
+    """The report's status bits, named in the link's health detail (high temperature: thermal
+    shutdown soon; a reserved bit as such): the velocity itself is judged by
+    :func:`core.protocols.waterlinked.to_dvl_sample`."""
+    if rec.status:
+        health.note(f"DVL reports {status_text(rec.status)}")
+
 
 class WaterlinkedDvlClient(ReconnectingTcp, SampleBuffer):
     """TCP client of a Water Linked DVL's JSON API.
@@ -116,8 +129,7 @@ class WaterlinkedDvlClient(ReconnectingTcp, SampleBuffer):
     def _on_record(self, rec, t: float) -> DvlSample | None:
         if isinstance(rec, WlVelocity):
             self.reports += 1
-            if rec.high_temperature:
-                self.health.note("DVL reports high temperature: thermal shutdown soon (status bit 0)")
+            _note_status(self.health, rec)
             try:
                 return to_dvl_sample(rec, t, self.model, self.mounting_deg)
             except OutOfBounds as e:  # decoded, but outside the DVL's physics
@@ -184,4 +196,5 @@ class WaterlinkedSerialDvl(StreamingSerialDevice):
             return None
         if not isinstance(rec, WlVelocity):
             return None
+        _note_status(self.health, rec)
         return to_dvl_sample(rec, t, self.model, self.mounting_deg)  # OutOfBounds: refused by the base

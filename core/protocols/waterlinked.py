@@ -77,6 +77,19 @@ N_TRANSDUCERS = 4
 MODELS = tuple(L.WATERLINKED_VELOCITY)
 #: Status bit 0: high temperature, thermal shutdown soon.
 STATUS_HIGH_TEMPERATURE = 0x01
+#: The status bits Water Linked's protocol names (JSON and serial: "bit 0 high temperature,
+#: DVL will soon enter thermal shutdown"; the others are reserved).
+STATUS_BITS = {STATUS_HIGH_TEMPERATURE: "high temperature, thermal shutdown soon"}
+
+
+def status_text(status: int) -> str:
+    """The status bits set, each named (``"status 0x01: bit 0 high temperature, thermal
+    shutdown soon"``; a bit the protocol does not name is "reserved"); "" when none is."""
+    if not status:
+        return ""
+    bits = [f"bit {b} {STATUS_BITS.get(1 << b, 'reserved')}" for b in range(max(int(status).bit_length(), 1))
+            if status >> b & 1]
+    return f"status {status:#04x}: " + ", ".join(bits)
 
 
 # --------------------------------------------------------------------------- records
@@ -659,6 +672,33 @@ def mount_rotate(vx: float, vy: float, mounting_deg: float) -> tuple[float, floa
     return c * vx - s * vy, s * vx + c * vy
 
 
+def check_quality(rec: WlVelocity, what: str) -> None:
+    """Refuse a valid report whose own quality figures say its velocity is not one
+    (:mod:`core.limits`): a figure of merit beyond ``WATERLINKED_FOM`` (or negative, or not
+    finite), a covariance with an entry not finite or a variance (its diagonal) < 0, or,
+    where the report lists its beams (JSON ``transducers``; a serial ``wrz`` does not, its
+    ``wru`` come apart), fewer than ``WATERLINKED_MIN_BEAMS`` with ``beam_valid``.
+
+    Raises
+    ------
+    core.limits.OutOfBounds
+        Naming the record (``what``), the field, its value and the bound.
+    """
+    L.check(L.WATERLINKED_FOM, rec.fom, what)
+    cov = rec.covariance
+    for i, c in enumerate(cov):
+        key = f"covariance[{i // 3}][{i % 3}]"
+        if i % 4 == 0:
+            L.check(dataclasses.replace(L.WATERLINKED_VARIANCE, key=key), c, what)
+        elif not math.isfinite(c):
+            raise L.OutOfBounds(f"{what}: {key}: {c!r} is not a finite number (a covariance is finite)")
+    if rec.transducers:
+        valid = sum(1 for b in rec.transducers if b.beam_valid)
+        if valid < L.WATERLINKED_MIN_BEAMS:
+            raise L.OutOfBounds(f"{what}: {valid} of {len(rec.transducers)} beams valid (beam_valid), a velocity "
+                                f"needs {L.WATERLINKED_MIN_BEAMS} (three beams give its three components)")
+
+
 def to_dvl_sample(rec: WlVelocity, t: float, model: str = "a50", mounting_deg: float = 0.0) -> DvlSample:
     """The body-frame :class:`DvlSample` of a velocity report that arrived at ``t``, bounded by
     the model.
@@ -672,13 +712,17 @@ def to_dvl_sample(rec: WlVelocity, t: float, model: str = "a50", mounting_deg: f
     Raises
     ------
     core.limits.OutOfBounds
-        A latency outside 0-1 s; a valid report with a velocity component beyond the model's
-        (water tracking: 7.5 m/s) or, bottom tracking, an altitude outside its range.
+        A latency outside 0-1 s or a ``time`` not finite and >= 0; a valid report with a
+        velocity component beyond the model's (water tracking: 7.5 m/s), of a quality the
+        DVL itself calls poor (:func:`check_quality`) or, bottom tracking, an altitude
+        outside its range. The message names the status bits set (:func:`status_text`).
     """
     if model not in L.WATERLINKED_VELOCITY:
         raise ValueError(f"dvl.model: {model!r} is not one of {MODELS}")
-    what = f"Water Linked {rec.type} report"
+    st = status_text(rec.status)
+    what = f"Water Linked {rec.type} report" + (f" ({st})" if st else "")
     t_ping = t - L.check(L.WATERLINKED_LATENCY, rec.latency, what)
+    L.check(L.WATERLINKED_REPORT_TIME, rec.time_ms, what)
     alt_limit = L.WATERLINKED_ALTITUDE[model]
     nan = math.nan
     if not rec.velocity_valid:
@@ -686,8 +730,9 @@ def to_dvl_sample(rec: WlVelocity, t: float, model: str = "a50", mounting_deg: f
         return DvlSample(t_ping, nan, nan, nan, valid=False, altitude=alt)
     water = rec.type == "velocity_water"
     v_limit = L.WATERLINKED_WATER_VELOCITY if water else L.WATERLINKED_VELOCITY[model]
-    what = f"Water Linked {rec.type} report ({model.upper()})"
+    what = f"Water Linked {rec.type} report ({model.upper()}{', ' + st if st else ''})"
     vx, vy, vz = (L.check(dataclasses.replace(v_limit, key=k), getattr(rec, k), what) for k in ("vx", "vy", "vz"))
+    check_quality(rec, what)
     alt = nan if water else L.check(alt_limit, rec.altitude, what)
     u, v = mount_rotate(vx, vy, mounting_deg)
     return DvlSample(t_ping, u, v, vz, valid=True, altitude=alt)
