@@ -91,6 +91,11 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     module, func, _ = SUBCOMMANDS[name]
     if name == "run":   # an IDENT run is scored with the identification fit, a tool (sim may not import tools)
+        if any(a == "--record" or a.startswith("--record=") for a in argv):
+            # the recorder's child started first: its imports beside this process' own and the
+            # run's set-up (core.recording.process.prestart), ready by the first tick
+            from core.recording.process import prestart
+            prestart()
         import sim.experiments.run
         sim.experiments.run.IDENT_FIT = LazyModule("tools.identify")
     rc = getattr(importlib.import_module(module), func)(argv)

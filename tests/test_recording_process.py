@@ -193,29 +193,46 @@ def test_a_parent_gone_before_the_child_is_ready_still_gets_a_finished_file(tmp_
     handed and finishes the file, marker removed (it used to die of the broken pipe there,
     leaving the file unfinished and locked)."""
     import os
-    import subprocess
-    import sys
     from pathlib import Path
     from core.recording import process
     from core.recording.recover import RecordingLock
     from core.recording.writer import FLUSH_S, MAX_PENDING_FRAMES, software_version
-    root = Path(__file__).resolve().parents[1]
     path = tmp_path / "short.mcap"
     lock = RecordingLock(str(path))
-    env = dict(os.environ, PYTHONPATH=str(root))
-    child = subprocess.Popen([sys.executable, "-m", "core.recording.process"], stdin=subprocess.PIPE,
-                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env, cwd=root,
-                             pass_fds=(lock._fd,))
+    started = process._Child()   # as prestart starts it
+    child = started.proc
     child.stdout.close()   # the parent's end of the child's reports: nobody reads them any more
-    process._send(child.stdin.fileno(), (str(path), 1, MAX_PENDING_FRAMES, FLUSH_S,
-                                                 software_version()["sonarservo"], lock._fd))
+    ring_fd, ring = process._shared_ring(1 << 16)
+    started.start((str(path), 1, MAX_PENDING_FRAMES, FLUSH_S, software_version()["sonarservo"], 1 << 16),
+                  (lock._fd, ring_fd))
     os.close(lock._fd)
+    os.close(ring_fd)
     lock._fd = None
     child.stdin.close()    # and its run is over: the end of the pipe
-    assert child.wait(timeout=60) == 0, child.stderr.read().decode()
-    child.stderr.close()
+    assert child.wait(timeout=60) == 0
+    ring.close()
     assert not Path(str(path) + ".recording").exists()
     assert read_recording(path).finished
+
+
+def test_a_child_started_ahead_is_taken_by_the_recorder_and_one_never_taken_ends_writing_nothing(tmp_path):
+    """``prestart`` (``sonarservo run --record`` calls it first thing): the recorder opened next
+    takes that child (its imports done beside the run's set-up) and the recording is whole; a
+    child started ahead that no recorder takes reads the end of its pipe and exits, no file."""
+    from core.recording import process
+    process.prestart()
+    ahead = process._STARTED[0].proc
+    rec = ProcessRecorder(tmp_path / "ahead.mcap")
+    assert rec._proc is ahead and not process._STARTED
+    _record(rec, 1.0)
+    assert read_recording(tmp_path / "ahead.mcap").finished
+    process.prestart()
+    left = process._STARTED.pop()
+    left.proc.stdin.close()   # this process' end, as its exit closes it
+    assert left.proc.wait(timeout=60) == 0
+    left.sock.close()
+    left.proc.stdout.close()
+    assert list(tmp_path.iterdir()) == [tmp_path / "ahead.mcap"]
 
 
 def test_a_parent_that_dies_mid_run_leaves_a_finished_file(tmp_path):

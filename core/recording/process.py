@@ -63,7 +63,6 @@ import operator
 import os
 import pickle
 import struct
-import subprocess
 import sys
 import threading
 import time
@@ -364,6 +363,82 @@ def _probe(path: str) -> None:
         os.unlink(path)
 
 
+class _Child:
+    """The recorder's child process started (``python -S -m core.recording.process FD``), its
+    imports under way, not yet told its file: the file's lock and the ring, made once the
+    recording is opened, reach it later through the socket ``FD`` (``socket.send_fds``), its
+    arguments through its pipe. Started by :func:`prestart` ahead of a run's set-up (the
+    child's ~0.25 s of imports beside the parent's imports, its scenario's and engine's
+    build), or by :class:`ProcessRecorder` itself."""
+
+    def __init__(self) -> None:
+        import socket
+        import subprocess
+        root = str(Path(__file__).resolve().parents[2])
+        env = dict(os.environ)
+        env["PYTHONPATH"] = _child_path(root)
+        mine, theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_STREAM)
+        try:
+            # without ``site`` (-S: its .pth files, the editable install's finder, ~25 ms of the
+            # child's CPU), the directories it would add, this process' own, on its path instead
+            self.proc = subprocess.Popen(
+                [sys.executable, "-S", "-m", "core.recording.process", str(theirs.fileno())],
+                stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env, cwd=root, pass_fds=(theirs.fileno(),))
+        except BaseException:
+            mine.close()
+            raise
+        finally:
+            theirs.close()
+        self.sock = mine
+
+    def start(self, args: tuple, fds: tuple) -> None:
+        """The child told its file: ``fds`` (the lock's, the ring's) through its socket, then
+        ``args`` (``_child``'s) through its pipe."""
+        import socket
+        socket.send_fds(self.sock, [b"f"], list(fds))
+        self.sock.close()
+        out = self.proc.stdin.fileno()
+        _widen(out)
+        _send(out, args)
+
+    def discard(self) -> None:
+        """A child never told its file: ended (it has nothing to write)."""
+        self.sock.close()
+        self.proc.kill()
+        self.proc.wait()
+        self.proc.stdin.close()
+        self.proc.stdout.close()
+
+
+_STARTED: list = []   # the child :func:`prestart` started, not yet taken by a ProcessRecorder
+
+
+def prestart() -> None:
+    """Start the recorder's child now (:class:`_Child`), for the :class:`ProcessRecorder` that
+    this process opens next to take: its imports then run on the other core while this
+    process builds its run (``sonarservo run --record`` calls this first thing), and it is
+    ready by the run's first tick. One child is kept; a child not taken ends with this
+    process (it reads the end of its pipe and exits, writing nothing). Where it cannot be
+    started, the recorder starts its own, as before."""
+    if _STARTED and _STARTED[0].proc.poll() is None:
+        return
+    _STARTED.clear()
+    try:
+        _STARTED.append(_Child())
+    except OSError:
+        pass
+
+
+def _take_child() -> _Child:
+    """The child :func:`prestart` started if it is still alive, else one started now."""
+    while _STARTED:
+        child = _STARTED.pop()
+        if child.proc.poll() is None:
+            return child
+        child.discard()
+    return _Child()
+
+
 class ProcessRecorder(FrameSelection, EngineRecorder):
     """A lossless MCAP trial recording written by a child process (module docstring).
 
@@ -405,27 +480,27 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
             _probe(self.path)
             # the ticks' and polls' numbers go through memory the child maps (module docstring)
             ring_fd, self._ring = _shared_ring(RING_BYTES)
-            root = str(Path(__file__).resolve().parents[2])
-            env = dict(os.environ)
-            env["PYTHONPATH"] = _child_path(root)
-            # not waited for: the child's start-up (its imports) runs beside the loop's first ticks;
-            # without ``site`` (-S: its .pth files, the editable install's finder, ~25 ms of the
-            # child's CPU), the directories it would add, this process' own, on its path instead
-            self._proc = subprocess.Popen(
-                [sys.executable, "-S", "-m", "core.recording.process"], stdin=subprocess.PIPE,
-                stdout=subprocess.PIPE, env=env, cwd=root, pass_fds=(lock._fd, ring_fd))
+            # the child :func:`prestart` started (its imports done or under way), else one now:
+            # not waited for, its start-up runs beside what is left of the run's set-up
+            child = _take_child()
         except BaseException:
             lock.release(finished=True)
             if ring_fd >= 0:
                 os.close(ring_fd)
             raise
+        self._proc = child.proc
         self._out = self._proc.stdin.fileno()
-        _widen(self._out)
-        # the software's version handed over (the child would look it up again: ~20 ms of its
-        # start-up in importlib.metadata)
-        _send(self._out, (self.path, self.frame_every, self.max_pending_frames,
-                          FLUSH_S if flush_s is None else float(flush_s), software_version()["sonarservo"],
-                          lock._fd, ring_fd, RING_BYTES))
+        try:
+            # the software's version handed over (the child would look it up again: ~20 ms of
+            # its start-up in importlib.metadata)
+            child.start((self.path, self.frame_every, self.max_pending_frames,
+                         FLUSH_S if flush_s is None else float(flush_s), software_version()["sonarservo"],
+                         RING_BYTES), (lock._fd, ring_fd))
+        except BaseException:
+            child.discard()
+            lock.release(finished=True)
+            os.close(ring_fd)
+            raise
         os.close(lock._fd)          # the child's copy holds the lock
         lock._fd = None
         os.close(ring_fd)           # (the mapping stays)
@@ -993,7 +1068,14 @@ def _child() -> int:
     # the pipe unbuffered: what select says is there is all there is (no read-ahead hidden in
     # a buffer), so the wait below for the next batch can time out to close a chunk
     fin, out = sys.stdin.buffer.raw, sys.stdout.buffer.fileno()
-    path, frame_every, max_frames, flush_s, version, lock_fd, *shared = _recv(fin)
+    told = _recv(fin)
+    if told is None:   # a child started ahead (prestart) that no recorder took: nothing to write
+        return 0
+    path, frame_every, max_frames, flush_s, version, ring_bytes = told
+    import socket
+    with socket.socket(fileno=int(sys.argv[1])) as sock:   # the lock's and the ring's (_Child.start)
+        _, (lock_fd, ring_fd), _, _ = socket.recv_fds(sock, 1, 2)
+    shared = (ring_fd, ring_bytes)
     from core.recording import writer
     writer._SONARSERVO_VERSION = version   # the parent's: the same installation
     try:
@@ -1224,8 +1306,8 @@ class _RingReader:
         pack of the row's numbers (and the constants its key fixes, appended to the row: the
         CDR header, NaN for a value that is None, the counts, the tick's texts), cut at each
         message's end. Returns the struct, the getter of its values from the row with the
-        constants, the constants, the messages' ends, the getter of their core times, their
-        topics and their schemas."""
+        constants, the constants, each message's slice of the pack, the getter of their core
+        times, their topics and their schemas."""
         m, ek, has_est, none, sig, *counts = key
         none, sig, has_est = int(none), int(sig), has_est != 0.0
         classes = self.names[sig]
@@ -1263,7 +1345,8 @@ class _RingReader:
         times.append(_R_T)
         topics.append(S.TICK_TOPIC)
         schemas.append(S.TICK_CDR)
-        return (struct.Struct("<" + "".join(fmts)), operator.itemgetter(*order), consts, tuple(ends),
+        cuts = tuple(slice(a, b) for a, b in zip((0, *ends[:-1]), ends))
+        return (struct.Struct("<" + "".join(fmts)), operator.itemgetter(*order), consts, cuts,
                 operator.itemgetter(*times), tuple(topics), tuple(schemas))
 
     def _row_keys(self, sig: int) -> Any:
@@ -1322,13 +1405,8 @@ class _RingReader:
                         if spec is None:
                             spec = self._rows[key] = self._row_spec(key)
                         st, get, consts, cuts, times, topics, schemas = spec
-                        data = st.pack(*get(row + consts))
-                        at0 = 0
-                        parts = []
-                        for cut in cuts:
-                            parts.append(data[at0:cut])
-                            at0 = cut
-                        msgs += zip(topics, schemas, times(row), parts)
+                        # the row's messages: one pack, cut at their ends (slices made once a layout)
+                        msgs += zip(topics, schemas, times(row), map(st.pack(*get(row + consts)).__getitem__, cuts))
                         ends.append(len(msgs) - 1)   # the poll's item, then the tick's
                         ends.append(len(msgs))
                         last_t = v[_R_T]

@@ -230,6 +230,9 @@ def _run(scenario: Any, seed: int | None, duration: float | None, record: str | 
     if fidelity == "fix" and record:
         raise ValueError("--record: a run at --fidelity fix has no sonar images to record "
                          "(replay needs them); record at --fidelity image")
+    if record:   # the recorder's child started before the build: its imports beside it
+        from core.recording.process import prestart
+        prestart()
     simulator, link, cfg = build(sc, seed, fidelity)
     if defaults_file is not None:
         cfg = apply_defaults(cfg, load_defaults(defaults_file), f"defaults file {defaults_file}")
