@@ -32,7 +32,8 @@ where the loop wrote them before each message (not timed), the items, ``feed`` a
 ``_after_batch`` as ``_child`` calls them, to a real file) in a fresh
 process of this tree and of ``--compare-tree DIR``'s (another checkout's ``core``),
 alternated; CPU time of that thread (``time.thread_time``), ms per simulated second, and the
-child's imports (its start-up) measured apart. The files are then compared message for
+child's imports (its start-up: ``python -S`` of what the child imports, as the recorder starts
+it) measured apart. The files are then compared message for
 message (topic, log and publish time, sequence, data; the recorder's own status rows, whose
 counters and wall time differ from run to run, by count) and read back by the ``mcap``
 package's reader. ``--profile`` feeds the stream once under cProfile (thread time) in this
@@ -326,6 +327,7 @@ def child(a: argparse.Namespace) -> int:
         pstats.Stats(pr).sort_stats("tottime").print_stats(a.top)
         pstats.Stats(pr).sort_stats("cumulative").print_stats(a.top)
         return 0
+    import core.recording.process as P
     trees = {"this tree": _ROOT}
     if a.compare_tree:
         trees["other"] = str(Path(a.compare_tree).resolve())
@@ -344,8 +346,8 @@ def child(a: argparse.Namespace) -> int:
                 os.unlink(out)   # the first file of each tree is kept, for the comparison
             files.setdefault(name, out)
             t0 = os.times()
-            subprocess.run([sys.executable, "-c", "import core.recording.process"], env=env, check=True,
-                           cwd=trees[name])
+            subprocess.run([sys.executable, "-S", "-c", _child_imports(trees[name])], check=True, cwd=trees[name],
+                           env=dict(os.environ, PYTHONPATH=P._child_path(trees[name])))
             t1 = os.times()
             starts[name].append(t1.children_user + t1.children_system - t0.children_user - t0.children_system)
             print(f"round {r} {name}: child {one['cpu'] / d * 1e3:.2f} ms CPU per simulated s, "
@@ -375,6 +377,17 @@ def child(a: argparse.Namespace) -> int:
                     break
             return 1
     return 0
+
+
+def _child_imports(tree: str) -> str:
+    """The code of the child's start-up in ``tree`` (``python -S -c``, its ``PYTHONPATH`` as the
+    parent gives it: ``process._child_path``): what ``process._BOOT`` imports where the tree
+    has it, else ``import core.recording.process`` (a tree from before it)."""
+    import core.recording.process as P
+    src = Path(tree, "core", "recording", "process.py").read_text()
+    if "_BOOT = " not in src:
+        return "import core.recording.process"
+    return P._BOOT.format(core=os.path.join(tree, "core")).replace("; _child_main()", "")
 
 
 def _child(a: argparse.Namespace) -> int:

@@ -56,7 +56,7 @@ from sim.scenario import load_scenario  # noqa: E402
 #: (its tail, the first int64 of the shared memory, set past any head), the pipe read to its
 #: end; only the first message unpickled (a tuple of plain values: nothing to import)
 IDLE_CHILD = """
-import mmap, os, pickle, struct, sys
+import mmap, os, pickle, socket, struct, sys
 fin = sys.stdin.buffer.raw
 def read(n):
     buf = b""
@@ -67,7 +67,9 @@ def read(n):
         buf += got
     return buf
 n = struct.unpack("<Q", read(8))[0]
-*_, lock_fd, ring_fd, size = pickle.loads(read(n))   # (the path, frame_every, ... first)
+*_, size = pickle.loads(read(n))   # (the path, frame_every, ... first)
+with socket.socket(fileno=int(sys.argv[1])) as sock:   # the lock's and the ring's (process._Child.start)
+    _, (lock_fd, ring_fd), _, _ = socket.recv_fds(sock, 1, 2)
 mm = mmap.mmap(ring_fd, 64 + size)
 struct.pack_into("<q", mm, 0, 1 << 62)
 while fin.read(1 << 20):
@@ -77,16 +79,16 @@ while fin.read(1 << 20):
 
 def _idle_child():
     """The recorder's child replaced by :data:`IDLE_CHILD` (``--idle-child``). Returns the undo."""
-    popen = P.subprocess.Popen
+    popen = subprocess.Popen
 
     def spawn(argv, *a, **kw):
-        if list(argv[-2:]) == ["-m", "core.recording.process"]:
-            argv = [argv[0], "-S", "-c", IDLE_CHILD]
+        if len(argv) == 5 and argv[3] == P._BOOT.format(core=os.path.join(_ROOT, "core")):
+            argv = [argv[0], "-S", "-c", IDLE_CHILD, argv[4]]   # (its socket's fd)
         return popen(argv, *a, **kw)
-    P.subprocess.Popen = spawn
+    subprocess.Popen = spawn
 
     def undo():
-        P.subprocess.Popen = popen
+        subprocess.Popen = popen
     return undo
 
 

@@ -363,8 +363,15 @@ def _probe(path: str) -> None:
         os.unlink(path)
 
 
+#: the child's first code (``python -S -c``): ``core`` a bare package of its folder (its
+#: ``__init__``, the numba caches' guard, hashes the tree's sources: ~10-20 ms the child, which
+#: runs no compiled code, does not need), then :func:`_child_main`
+_BOOT = ("import sys; core = type(sys)('core'); core.__path__ = [{core!r}]; sys.modules['core'] = core; "
+         "from core.recording.process import _child_main; _child_main()")
+
+
 class _Child:
-    """The recorder's child process started (``python -S -m core.recording.process FD``), its
+    """The recorder's child process started (``python -S -c _BOOT FD``: :func:`_child_main`), its
     imports under way, not yet told its file: the file's lock and the ring, made once the
     recording is opened, reach it later through the socket ``FD`` (``socket.send_fds``), its
     arguments through its pipe. Started by :func:`prestart` ahead of a run's set-up (the
@@ -382,7 +389,7 @@ class _Child:
             # without ``site`` (-S: its .pth files, the editable install's finder, ~25 ms of the
             # child's CPU), the directories it would add, this process' own, on its path instead
             self.proc = subprocess.Popen(
-                [sys.executable, "-S", "-m", "core.recording.process", str(theirs.fileno())],
+                [sys.executable, "-S", "-c", _BOOT.format(core=os.path.join(root, "core")), str(theirs.fileno())],
                 stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env, cwd=root, pass_fds=(theirs.fileno(),))
         except BaseException:
             mine.close()
@@ -1461,14 +1468,19 @@ class _EngineTime:
     t: float | None = None
 
 
-if __name__ == "__main__":
-    # the module's own code, not this ``__main__`` copy of it: what the parent pickles names
-    # core.recording.process's classes (a frame's pixels in the ring, :class:`_PixelsInRing`)
-    from core.recording.process import _child as _main
-    code = _main()
+def _child_main() -> None:
+    """The child's process: :func:`_child`, then gone at once."""
+    code = _child()
     # the file finished and closed, the lock released, the last report written (os.write: no
     # buffer of ours holds it): gone at once, without the interpreter's teardown (its modules'
     # and objects' clean-up, ~70 ms of a recorded run's wall that the parent's close waited for)
     sys.stdout.flush()
     sys.stderr.flush()
     os._exit(code)
+
+
+if __name__ == "__main__":
+    # the module's own code, not this ``__main__`` copy of it: what the parent pickles names
+    # core.recording.process's classes (a frame's pixels in the ring, :class:`_PixelsInRing`)
+    from core.recording.process import _child_main as _main
+    _main()
