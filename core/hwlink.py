@@ -12,7 +12,11 @@ its own reader thread, plus the MAVLink autopilot that carries thrust, arming an
   the link file's ``mode``, MANUAL by default, with DO_SET_MODE when needed). ``arm`` raises
   :class:`core.drivers.LinkError` when refused or unanswered; ``disarm`` never raises (it
   zeroes thrust at once and records a failed acknowledgement in the thrusters' health).
-* ``armed`` is the autopilot's heartbeat (sysid/compid of the target only).
+* ``armed`` is the autopilot's fresh heartbeat (sysid/compid of the target only) saying armed
+  in the link file's ``mode``. ``fault`` names why not while the vehicle is armed still (its
+  heartbeat lost, another flight mode: :func:`autopilot_fault`), ``armed_by_core`` that the
+  vehicle's arm is this core's own: the engine holds neutral through a fault and resumes
+  when it clears (core.engine.ladder's ``note_disarmed``).
 * ``health()`` -> {"dvl", "gyro", "depth", "sonar", "attitude", "thrusters"} for the
   configured devices. Without a [gyro] the autopilot is the yaw-rate source (ATTITUDE's
   yawspeed, "autopilot AHRS"); without a [depth] the depth source (SCALED_PRESSURE2, the Bar30,
@@ -48,6 +52,46 @@ SOURCE_NAMES = {"gyro": "autopilot AHRS (ATTITUDE yawspeed)", "depth": "Bar30 vi
 #: 0.004 deg/s/sqrt(Hz) noise density is 0.03 deg/s at ArduSub's 10 Hz ATTITUDE, and the EKF's
 #: bias estimate wanders by a few tenths of a deg/s after a turn (docs/HARDWARE.md).
 DR_SIGMA_R_DEG_S = {"gyro": 0.05, "autopilot": 0.2}
+
+
+def mode_mismatch(mode: str, wanted: str) -> bool:
+    """The autopilot's reported flight ``mode`` is known and not the link file's ``wanted``
+    one ("": any mode, nothing checked)."""
+    return bool(wanted) and bool(mode) and mode != wanted
+
+
+def autopilot_fault(vehicle_armed: bool, hb_age_s: float, stale_s: float, sysid: int, mode: str,
+                    wanted: str, mode_age_s: float) -> tuple[str, float] | None:
+    """The autopilot link's fault while the vehicle is armed, as the engine reads it
+    (``Link.fault``: core.link): ``(reason, lasted_s)``, or None.
+
+    * its heartbeat lost: the last one said armed and is older than ``stale_s`` -- no news,
+      not a disarm (the autopilot may be armed still); lasted since the heartbeat went stale;
+    * its flight mode not ``wanted`` (the link file's ``mode``): another station or ArduSub's
+      own failsafe switched it mid-flight; MANUAL_CONTROL scaled for MANUAL means something
+      else in STABILIZE or DEPTH_HOLD, nothing in SURFACE. Lasted since the mode came.
+
+    Parameters
+    ----------
+    vehicle_armed : bool
+        What the last heartbeat said (:attr:`MavlinkAutopilot.vehicle_armed`).
+    hb_age_s, stale_s : float
+        The heartbeat's age and its timeout, s.
+    sysid : int
+        The autopilot's system id (named in the reason).
+    mode, wanted : str
+        The mode its heartbeats give (ArduSub's names) and the link file's.
+    mode_age_s : float
+        Since the heartbeats first gave ``mode``, s.
+    """
+    if not vehicle_armed:
+        return None
+    if hb_age_s > stale_s:
+        return (f"autopilot heartbeat lost (none from sysid {sysid} for over {stale_s:g} s; "
+                f"the last said armed)", hb_age_s - stale_s)
+    if mode_mismatch(mode, wanted):
+        return f"the autopilot is in {mode} mode, not {wanted}", mode_age_s
+    return None
 
 
 class HardwareLink:
@@ -175,7 +219,7 @@ class HardwareLink:
         tau = np.asarray(tau, dtype=float).reshape(-1)
         if tau.shape != (4,):
             raise ValueError(f"send_tau: tau must have shape (4,), got {tau.shape}")
-        if not self.autopilot.armed:
+        if not self.armed:
             tau = np.zeros(4)
         self.autopilot.send_tau(tau)
 
@@ -209,7 +253,26 @@ class HardwareLink:
 
     @property
     def armed(self) -> bool:
-        return self.autopilot.armed
+        """The autopilot's fresh heartbeat says armed, and in the link file's mode (a flight
+        mode switched mid-flight is a :attr:`fault`: neutral thrust, MANUAL_CONTROL is scaled
+        for MANUAL)."""
+        ap = self.autopilot
+        return ap.armed and not mode_mismatch(ap.mode, self.linkfile.autopilot.mode)
+
+    @property
+    def armed_by_core(self) -> bool:
+        """The vehicle's arm is this core's own (:attr:`MavlinkAutopilot.armed_by_core`)."""
+        return self.autopilot.armed_by_core
+
+    @property
+    def fault(self) -> tuple[str, float] | None:
+        """Why thrust is held neutral though the autopilot last said armed -- its heartbeat
+        lost, or its flight mode not the link file's -- and for how long, s; None without one
+        (:func:`autopilot_fault`)."""
+        ap = self.autopilot
+        now = ap.clock()
+        return autopilot_fault(ap.vehicle_armed, ap.heartbeat_age(now), ap.hb.stale_s, ap.target_system,
+                               ap.mode, self.linkfile.autopilot.mode, ap.mode_age(now))
 
     def report(self, status: WallStatus) -> None:
         """The engine's wall state to the autopilot link, for a ground station (never raises);

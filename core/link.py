@@ -21,6 +21,14 @@ class Link(Protocol):
     disarmed link must apply zero thrust whatever it is sent. ``arm``/``disarm`` ask the
     autopilot (or the simulated thrusters) to change state; the engine treats the link's
     reported state as the truth.
+
+    Optional (a link without them has no faults, and no arm of its own to tell apart; the
+    simulator's): ``fault``, while ``armed`` is False but the vehicle is armed still (the
+    autopilot's heartbeat lost: no news is no disarm; its flight mode switched), ``(reason,
+    lasted_s)``, else None -- the engine holds neutral thrust through it, keeps its operator's
+    arm and resumes when it clears within ``LINK_FAULT_RESUME_S`` (core.engine.config); and
+    ``armed_by_core``, True while the vehicle's arm is the one this core asked for (a later
+    armed heartbeat is then not "another station's").
     """
 
     def now(self) -> float:

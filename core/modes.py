@@ -14,11 +14,15 @@ Modes (``Engine.mode``, with ``mode_reason`` naming why it last changed)
 DISARMED   not armed by the operator, or the link disarmed. Zero thrust, always. The
            autopilot's armed flag is a precondition, never a trigger: only the ``arm``
            command arms the core (*operator armed*); ``disarm``, ``stop``, a link error and the
-           autopilot reporting disarmed (its failsafe, a ground station, its heartbeat lost)
-           clear it, and a later heartbeat saying armed does not resume (the operator arms
-           again). A vehicle armed from elsewhere (a pilot in QGroundControl, a spoofed
-           heartbeat) leaves the core here with zero thrust and the reason
-           :data:`FOREIGN_ARM_REASON` (and a warning).
+           autopilot reporting disarmed (its failsafe, a ground station) clear it, and a later
+           heartbeat saying armed does not resume (the operator arms again). A link fault, the
+           vehicle armed still (its heartbeat lost: no news is no disarm; its flight mode
+           switched from the link file's), keeps the operator's arm here at zero thrust with
+           the fault named, and the flight resumes (SEARCHING) when the link reports armed
+           again within ``LINK_FAULT_RESUME_S`` (15 s; beyond it the arm ends). A vehicle armed
+           from elsewhere (a pilot in QGroundControl, a spoofed heartbeat) leaves the core here
+           with zero thrust and the reason :data:`FOREIGN_ARM_REASON` (and a warning); the
+           core's own arm outliving the operator's, ``CORE_ARM_REASON``.
 SEARCHING  armed, no credible wall yet (no accepted fix since arming): *station keeping* --
            depth held by the heave row of eq. 8, the point where it began held on the DVL
            (core.station: eq. 7 on the dead-reckoned drift beyond 0.1 m, with integral
@@ -409,8 +413,8 @@ TRANSITIONS: tuple[Transition, ...] = (
                does='zero thrust, the link disarmed, latched',
                sketch='a link call raising', frm_text='any mode', guard='_link_error'),
     Transition(ALL, M.DISARMED, 'disarmed',
-               when='the link reports disarmed (the autopilot\'s failsafe, a ground station, its heartbeat lost): "link disarmed (...): the operator must arm again"; a vehicle armed elsewhere stays DISARMED with FOREIGN_ARM_REASON. A latched FAILSAFE stays',
-               does='zero thrust; a later heartbeat saying armed does not resume',
+               when='the link reports disarmed (the autopilot\'s failsafe, a ground station): "link disarmed (the autopilot reports disarmed): the operator must arm again"; a link fault, the vehicle armed still (its heartbeat lost, its flight mode not the link file\'s): "link fault: autopilot heartbeat lost (...): neutral thrust; the flight resumes if the link reports armed again within 15 s", the operator\'s arm kept (ended after `LINK_FAULT_RESUME_S`, 15 s); a vehicle armed elsewhere stays DISARMED with FOREIGN_ARM_REASON (the core\'s own arm outliving the operator\'s: CORE_ARM_REASON). A latched FAILSAFE stays',
+               does='zero thrust; a later heartbeat saying armed does not resume, but for a link fault\'s end within 15 s (SEARCHING)',
                sketch='the link disarmed', frm_text='any armed mode', guard='link_disarmed'),
     Transition((M.FAILSAFE,), M.FAILSAFE, 'latched',
                when='a navigation or link problem while keeping clear of the last known wall on dead reckoning: with a fresh sonar fix "... (failsafe action now keeping clear of the wall on the sonar ...)", else "... (failsafe action now zero thrust: no navigation to keep clear of the wall on)"',

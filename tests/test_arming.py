@@ -86,7 +86,7 @@ def test_autopilot_disarm_ends_the_operators_arm_and_armed_heartbeats_never_resu
     ticks = tick_for(eng, link, 10.0, each=flip)
     assert all(m == DISARMED for m, _, _ in ticks), {m for m, _, _ in ticks}
     assert all(not tau.any() for _, _, tau in ticks)
-    assert ticks[0][1] == "link disarmed (the autopilot reports disarmed or its heartbeat is lost): the operator must arm again"
+    assert ticks[0][1] == "link disarmed (the autopilot reports disarmed): the operator must arm again"
     assert any(r == FOREIGN_ARM_REASON for _, r, _ in ticks)   # the armed ones were seen
     assert not eng.armed
     # it takes the operator: arm again

@@ -4,7 +4,8 @@ The controller is a ground station: sysid 255 (the vehicle's GCS id parameter, `
 on ArduSub 4.5, ``MAV_GCS_SYSID`` on later firmware; both are read), compid 190. It sends
 HEARTBEAT at 1 Hz (``MAV_TYPE_GCS``, ``MAV_AUTOPILOT_INVALID``), MANUAL_CONTROL at
 ``manual_hz`` (>= 10 Hz) and COMMAND_LONG ``MAV_CMD_COMPONENT_ARM_DISARM`` to arm and disarm,
-checking the COMMAND_ACK (a refusal's STATUSTEXT reason goes into the error). It asks for
+checking the COMMAND_ACK (a refusal's STATUSTEXT reason goes into the error; an ACK is taken
+only from ``target_component``, addressed to this GCS or to all: :meth:`MavlinkAutopilot._ack_for_us`). It asks for
 ATTITUDE and SCALED_PRESSURE2 at :data:`MESSAGE_RATES_HZ` with ``MAV_CMD_SET_MESSAGE_INTERVAL``
 (ArduSub streams the depth at 2 Hz otherwise). It reads the vehicle's HEARTBEAT (armed =
 ``base_mode & MAV_MODE_FLAG_SAFETY_ARMED``; only from sysid ``target_system``, compid
@@ -40,7 +41,10 @@ too weak, never too strong). The gain a pilot changes with joystick buttons is n
 over MAVLink: leave the buttons alone while the core drives.
 
 Disarmed, before the vehicle's first heartbeat, after its heartbeat is lost, or when no command
-has come for ``command_timeout_s``, the driver sends neutral (0, 0, 500, 0).
+has come for ``command_timeout_s``, the driver sends neutral (0, 0, 500, 0). A lost heartbeat
+is no news, not a disarm: ``armed`` (what thrust goes on) is False, ``vehicle_armed`` keeps
+what the last heartbeat said and ``heartbeat_fresh`` says which; ``armed_by_core`` that the
+vehicle's arm is this driver's own (core.hwlink's ``fault`` reads them).
 
 Liveness: the GCS heartbeat goes out only while the control loop is alive, i.e. ``send_tau``
 was called within ``loop_timeout_s`` (before the first call: only while disarmed). When the
@@ -389,6 +393,7 @@ class MavlinkAutopilot:
         self.url = url
         self.clock = clock
         self.sysid = int(sysid)
+        self.compid = int(compid)
         self.target_system = int(target_system)
         self.target_component = int(target_component)
         self.scaling = scaling or ManualScaling()
@@ -421,7 +426,9 @@ class MavlinkAutopilot:
         self.manual_sent = 0
         self.heartbeats_sent = 0
         self._armed = False
+        self._armed_by_core = False
         self.mode = ""
+        self._mode_t = clock()
         self.params: dict[str, float] = {}
         #: the last PARAM_VALUE refused (:func:`param_refusal`), shown in the thrusters' health
         self.param_refused = ""
@@ -453,10 +460,40 @@ class MavlinkAutopilot:
     # ------------------------------------------------------------------ state
     @property
     def armed(self) -> bool:
-        """Armed as reported by the vehicle's last heartbeat; False once it is lost."""
+        """Armed as reported by the vehicle's last heartbeat, and that heartbeat fresh (no
+        older than ``heartbeat_timeout_s``): what thrust is sent on. False once it is lost,
+        though the vehicle may be armed still (:attr:`vehicle_armed`)."""
         now = self.clock()
         with self._state_lock:
             return self._armed and self.hb.age(now) <= self.hb.stale_s
+
+    @property
+    def vehicle_armed(self) -> bool:
+        """What the vehicle's last heartbeat said (or the core's accepted arm or disarm since),
+        however old: a lost heartbeat is no news of a disarm."""
+        with self._state_lock:
+            return self._armed
+
+    def heartbeat_age(self, now: float | None = None) -> float:
+        """Time since the vehicle's last heartbeat, s (inf before the first)."""
+        return self.hb.age(self.clock() if now is None else now)
+
+    @property
+    def heartbeat_fresh(self) -> bool:
+        """The vehicle's heartbeat is no older than ``heartbeat_timeout_s``."""
+        return self.heartbeat_age() <= self.hb.stale_s
+
+    @property
+    def armed_by_core(self) -> bool:
+        """This driver's :meth:`arm` was accepted, and since then neither its :meth:`disarm`
+        was accepted nor a heartbeat said disarmed: the vehicle's arm is the core's own
+        (a heartbeat that returns armed after a gap is not another station's)."""
+        with self._state_lock:
+            return self._armed_by_core
+
+    def mode_age(self, now: float | None = None) -> float:
+        """Time since the vehicle's heartbeats first gave :attr:`mode` (or it was set), s."""
+        return (self.clock() if now is None else now) - self._mode_t
 
     @property
     def vehicle_seen(self) -> bool:
@@ -613,6 +650,7 @@ class MavlinkAutopilot:
         self._command_long(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, "arm", 1.0)
         with self._state_lock:
             self._armed = True  # the next heartbeat confirms or corrects it
+            self._armed_by_core = True
 
     def disarm(self) -> None:
         """Disarm by COMMAND_LONG ``MAV_CMD_COMPONENT_ARM_DISARM`` (param1 = 0); raises LinkError
@@ -622,6 +660,7 @@ class MavlinkAutopilot:
         self._command_long(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, "disarm", 0.0)
         with self._state_lock:
             self._armed = False
+            self._armed_by_core = False
 
     def set_mode(self, mode: str) -> None:
         """Switch the flight mode by COMMAND_LONG MAV_CMD_DO_SET_MODE (custom mode), ACK checked.
@@ -638,7 +677,8 @@ class MavlinkAutopilot:
         self._command_long(mavlink.MAV_CMD_DO_SET_MODE, f"set mode {mode}",
                            float(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(codes[mode]))
         with self._state_lock:
-            self.mode = mode
+            if self.mode != mode:
+                self.mode, self._mode_t = mode, self.clock()
 
     def _command_long(self, command: int, what: str, *params: float) -> None:
         """Send COMMAND_LONG and wait for its COMMAND_ACK; LinkError if refused or unanswered.
@@ -815,7 +855,10 @@ class MavlinkAutopilot:
             mode = ARDUSUB_MODES.get(msg.custom_mode, str(msg.custom_mode))
             with self._state_lock:
                 self._armed = armed
-                self.mode = mode
+                if not armed:
+                    self._armed_by_core = False
+                if mode != self.mode:
+                    self.mode, self._mode_t = mode, t
                 self._samples.append(AutopilotState(t=t, armed=armed, mode=mode))
             self.hb.set_connected(True)
             self.hb.mark(t)
@@ -864,6 +907,8 @@ class MavlinkAutopilot:
                 self._samples.append(AutopilotText(t=t, level=level, text=text))
                 self._ack_cv.notify_all()
         elif mtype == "COMMAND_ACK":
+            if not self._ack_for_us(msg):
+                return
             with self._ack_cv:
                 if (msg.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL
                         and msg.result == mavlink.MAV_RESULT_ACCEPTED):
@@ -873,6 +918,17 @@ class MavlinkAutopilot:
                         self.rates_acked.add(pending[0])
                 self._acks.append(msg)
                 self._ack_cv.notify_all()
+
+    def _ack_for_us(self, msg) -> bool:
+        """A COMMAND_ACK is an answer to this driver's command only when it comes from the
+        component commanded (``target_component``; the sysid is checked by :meth:`_read_one`)
+        and is addressed to this GCS or to everyone: MAVLink 2's ``target_system`` and
+        ``target_component`` each this driver's id or 0 (the common.xml rule; a MAVLink 1 ACK
+        has neither, read as 0). Another component's ACK, or one to another ground station
+        (its own disarm), would otherwise confirm a command the autopilot never got."""
+        return (msg.get_srcComponent() == self.target_component
+                and int(getattr(msg, "target_system", 0) or 0) in (self.sysid, 0)
+                and int(getattr(msg, "target_component", 0) or 0) in (self.compid, 0))
 
     def _take_yaw_rate(self, yawspeed: float, t: float) -> None:
         """ATTITUDE's yawspeed (rad/s) as a :class:`GyroSample`, bounded by the autopilot's gyro

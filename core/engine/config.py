@@ -47,6 +47,20 @@ DVL_FRESH_S = 0.5      # the surge monitor takes DVL velocities no older than th
 EVADE_SIDE_DEG = 10.0  # an evasion turns the way the vehicle already points beyond this
 FOREIGN_ARM_REASON = "vehicle armed by another station; the core is disarmed until its operator arms"
 FOREIGN_ARM_ALERT_S = 10.0  # the warning for FOREIGN_ARM_REASON at most this often
+#: The vehicle still armed by this core's own arm after the operator's arm ended (a link fault
+#: outlasting LINK_FAULT_RESUME_S, a disarm not acknowledged): not another station's
+CORE_ARM_REASON = ("vehicle still armed from this core's own arm, which has ended; the core is "
+                   "disarmed until its operator arms")
+#: How long a link fault (the autopilot's heartbeat lost, its flight mode switched: the link's
+#: ``fault``) may last, the vehicle armed, with the operator's arm kept, s: neutral thrust
+#: throughout, and the flight resumes (SEARCHING) when the link reports armed in its mode again
+#: within it; beyond it the operator's arm ends. Long enough for a tether's Ethernet or a
+#: companion's MAVLink router to come back (seconds), and under ArduSub's GCS failsafe's
+#: reach (FS_GCS_TIMEOUT, 5 s by default: a vehicle that stops hearing the core disarms itself,
+#: and its heartbeat comes back saying so). A fault longer than this is no hiccup: the
+#: operator looks before the thrusters start again.
+LINK_FAULT_RESUME_S = 15.0
+LINK_FAULT_PREFIX = "link fault: "
 
 
 def _standoff_outside_min_range(cfg: "EngineConfig", key) -> None:

@@ -19,8 +19,9 @@ from core.control import nearest_wall_py as nearest_wall
 from core.fossen import wrap
 from core.fusion import Estimate
 from core.modes import DISARMED, MODE_TABLE, TOO_NEAR, ModeTable, Transition
-from core.engine.config import (COMPARISON_REJECTIONS, CORNER_DONE_DEG, FOREIGN_ARM_ALERT_S,
-                                FOREIGN_ARM_REASON, HEALTH_CHECK_S, STRONG_FIX_FACTOR,
+from core.engine.config import (COMPARISON_REJECTIONS, CORE_ARM_REASON, CORNER_DONE_DEG,
+                                FOREIGN_ARM_ALERT_S, FOREIGN_ARM_REASON, HEALTH_CHECK_S,
+                                LINK_FAULT_PREFIX, LINK_FAULT_RESUME_S, STRONG_FIX_FACTOR,
                                 TOO_NEAR_HYSTERESIS_M)
 from core.engine.machine import (ACTIONS, CALM_MARGIN_S, GUARDS, QUIET, STILL, TICK_LOOKS, Calm,
                                  Situation, action, calm_watches_hold, guard, quiet, still)
@@ -471,24 +472,58 @@ def contradicts(e, fix) -> bool:
 
 @action
 def note_disarmed(e, s: Situation) -> None:
-    """Not armed: why (the autopilot reporting disarmed clears the operator's arm: the
-    operator arms again; armed from elsewhere is a precondition, never a trigger, with a
-    warning every ``FOREIGN_ARM_ALERT_S``), kept for the row; no fix since arming."""
+    """Not armed: why, kept for the row; no fix since arming.
+
+    The link's ``fault`` (core.link: the autopilot's heartbeat lost, its flight mode switched,
+    the vehicle armed still) is no disarm: the operator's arm is kept, neutral thrust, the reason
+    names the fault, and the flight resumes when the link reports armed again within
+    ``LINK_FAULT_RESUME_S``; beyond it the operator's arm ends. The autopilot reporting
+    disarmed clears the operator's arm: the operator arms again. Armed from elsewhere is a
+    precondition, never a trigger, with a warning every ``FOREIGN_ARM_ALERT_S``; "elsewhere"
+    is not the core's own arm (the link's ``armed_by_core``)."""
     if s.armed:
         return
     ms = e.mode_state
     why = "link disarmed"
     if ms.operator_armed:
-        ms.operator_armed = False
-        why = ("link disarmed (the autopilot reports disarmed or its heartbeat is lost): the "
-               "operator must arm again")
+        fault = link_fault(e.link)
+        if fault is not None and fault[1] <= LINK_FAULT_RESUME_S:
+            why = (f"{LINK_FAULT_PREFIX}{fault[0]}: neutral thrust; the flight resumes if the link "
+                   f"reports armed again within {LINK_FAULT_RESUME_S:g} s")
+        else:
+            ms.operator_armed = False
+            why = (f"{LINK_FAULT_PREFIX}{fault[0]} for over {LINK_FAULT_RESUME_S:g} s: the operator "
+                   f"must arm again" if fault is not None else
+                   "link disarmed (the autopilot reports disarmed): the operator must arm again")
     elif e.link.armed:
-        why = FOREIGN_ARM_REASON
+        why = _armed_elsewhere(e)
         if ms.reason != why and s.t - ms.foreign_alert_t >= FOREIGN_ARM_ALERT_S:
             ms.foreign_alert_t = s.t
             e._alert("warning", why)
     s.found["disarmed"] = why
     ms.fix_since_arm = False
+
+
+def link_fault(link) -> tuple[str, float] | None:
+    """The link's fault (its reason, how long it has lasted, s) or None; a link without the
+    attribute (the simulator's) has none."""
+    return getattr(link, "fault", None)
+
+
+def _armed_elsewhere(e) -> str:
+    """Why the core is disarmed though the link reports armed: another station's arm, or the
+    core's own arm outliving the operator's (``CORE_ARM_REASON``)."""
+    return CORE_ARM_REASON if getattr(e.link, "armed_by_core", False) else FOREIGN_ARM_REASON
+
+
+#: the reasons :func:`link_disarmed` replaces when they no longer hold (the rest stay, so the
+#: operator reads why the arm ended)
+_PASSING_REASONS = (FOREIGN_ARM_REASON, CORE_ARM_REASON)
+
+
+def _passing(reason: str) -> bool:
+    return reason in _PASSING_REASONS or (reason.startswith(LINK_FAULT_PREFIX)
+                                          and reason.endswith(f"within {LINK_FAULT_RESUME_S:g} s"))
 
 
 @quiet("note_disarmed")
@@ -502,7 +537,7 @@ def note_disarmed_calm(e, s: Situation, calm: Calm) -> float | None:
     ms = e.mode_state
     if ms.operator_armed or ms.fix_since_arm:
         return None
-    if e.link.armed and ms.reason != FOREIGN_ARM_REASON:
+    if e.link.armed and ms.reason != _armed_elsewhere(e):
         return ms.foreign_alert_t + FOREIGN_ARM_ALERT_S - CALM_MARGIN_S
     return math.inf
 
@@ -510,12 +545,14 @@ def note_disarmed_calm(e, s: Situation, calm: Calm) -> float | None:
 @guard
 def link_disarmed(e, s: Situation) -> str | None:
     """Not armed, and not a latched FAILSAFE (which stays visible while the link is
-    disarmed): DISARMED with why (again when the foreign-arm reason comes or goes)."""
+    disarmed): DISARMED with why (again when a passing reason -- armed elsewhere, a link
+    fault the flight resumes from -- comes or goes, or the fault's changes)."""
     why = s.found.get("disarmed")
     ms = e.mode_state
     if why is None or ms.failsafe.latched:
         return None
-    if ms.mode != DISARMED or why == FOREIGN_ARM_REASON or ms.reason == FOREIGN_ARM_REASON:
+    if ms.mode != DISARMED or why != ms.reason and (_passing(why) or _passing(ms.reason)
+                                                    or why.startswith(LINK_FAULT_PREFIX)):
         return why
     return None
 

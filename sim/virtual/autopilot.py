@@ -234,6 +234,8 @@ class MavlinkVehicle:
         self._fs_pilot = False
         self._fs_gcs = False
         self.custom_mode = initial_mode
+        #: no HEARTBEAT is sent before this time (:meth:`inject_heartbeat_gap`)
+        self.heartbeat_quiet_until = -math.inf
         self.events: deque[tuple[float, str]] = deque(maxlen=1000)
         self.forwarded = 0
         #: failures in the MAVLink thread (each logged, alerted, and gone past), and frames
@@ -302,6 +304,30 @@ class MavlinkVehicle:
     def _event(self, t: float, text: str) -> None:
         self.events.append((t, text))
 
+    # ------------------------------------------------------------------ fault injection
+    def inject_mode(self, mode: int | str) -> None:
+        """Fault injection: the flight mode switched by no command of the core's (another
+        station, ArduSub's own failsafe: STABILIZE, DEPTH_HOLD, SURFACE), any ArduSub mode
+        (:data:`ARDUSUB_MODES`, by name or custom_mode), modelled or not; the new mode goes
+        out in a heartbeat on every endpoint at once, as ArduSub's does."""
+        codes = {v: k for k, v in ARDUSUB_MODES.items()}
+        code = codes[mode] if isinstance(mode, str) else int(mode)
+        if code not in ARDUSUB_MODES:
+            raise ValueError(f"inject_mode: {mode!r} is no ArduSub mode")
+        with self._lock:
+            self.custom_mode = code
+            self._event(self.clock(), f"fault injected: mode {ARDUSUB_MODES[code]}")
+            for ep in self.endpoints:
+                self._send(ep, "HEARTBEAT")
+
+    def inject_heartbeat_gap(self, seconds: float) -> None:
+        """Fault injection: no HEARTBEAT on any endpoint for ``seconds`` from now (on its
+        clock); the vehicle's state (armed, its mode) and its other messages go on, as when a
+        router or a radio drops them."""
+        now = self.clock()
+        self.heartbeat_quiet_until = now + float(seconds)
+        self._event(now, f"fault injected: no heartbeat for {seconds:g} s")
+
     # ------------------------------------------------------------------ messages out
     def _ms(self) -> int:
         return int((self.clock() - self._t0) * 1000) & 0xFFFFFFFF
@@ -320,6 +346,8 @@ class MavlinkVehicle:
         if name in ("VFR_HUD", "GLOBAL_POSITION_INT"):
             heading = math.degrees(st["psi"]) % 360.0
         if name == "HEARTBEAT":
+            if now < self.heartbeat_quiet_until:  # inject_heartbeat_gap: none sent
+                return True
             status = (mavlink.MAV_STATE_CRITICAL if (self._fs_gcs or self._fs_pilot) and self.armed
                       else mavlink.MAV_STATE_ACTIVE if self.armed else mavlink.MAV_STATE_STANDBY)
             m.heartbeat_send(mavlink.MAV_TYPE_SUBMARINE, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
@@ -582,13 +610,16 @@ class MavlinkVehicle:
                     ep.due.pop(name, None)
         elif mtype == "SET_MODE":
             result = self._set_mode(int(msg.base_mode), int(msg.custom_mode), now)
-            ep.conn.mav.command_ack_send(mavlink.MAVLINK_MSG_ID_SET_MODE, result)
+            ep.conn.mav.command_ack_send(mavlink.MAVLINK_MSG_ID_SET_MODE, result, 0, 0,
+                                         msg.get_srcSystem(), msg.get_srcComponent())
             self._send(ep, "HEARTBEAT")
         elif mtype == "COMMAND_LONG":
             if msg.target_component not in (0, self.compid):
                 return
             result = self._command(ep, msg, now)
-            ep.conn.mav.command_ack_send(msg.command, result)
+            # addressed to the sender, as ArduPilot's GCS_MAVLINK answers a COMMAND_LONG
+            ep.conn.mav.command_ack_send(msg.command, result, 0, 0, msg.get_srcSystem(),
+                                         msg.get_srcComponent())
             if msg.command in (mavlink.MAV_CMD_COMPONENT_ARM_DISARM, mavlink.MAV_CMD_DO_SET_MODE):
                 for e in self.endpoints:
                     self._send(e, "HEARTBEAT")  # the new state at once, as ArduSub does
