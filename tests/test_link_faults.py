@@ -241,11 +241,19 @@ def vehicle_in_a_current(tmp_path):
             ticks.append((e.mode, e.mode_reason, e.tau.copy()))
 
     stop = threading.Event()
-    th = threading.Thread(target=run_realtime, args=(eng, hw), kwargs={"stop": stop, "on_tick": on_tick},
-                          daemon=True)
+    died: list = []
+
+    def run() -> None:
+        try:
+            run_realtime(eng, hw, stop=stop, on_tick=on_tick)
+        except BaseException as exc:  # noqa: BLE001 - said by the test, not lost in the thread
+            died.append(exc)
+
+    th = threading.Thread(target=run, daemon=True)
     try:
         assert wait_for(lambda: all(not h.stale for h in hw.health().values()), 10.0), hw.health()
         th.start()
+        assert wait_for(lambda: len(ticks) > 10 or died, 60.0) and not died, died  # warmed
         yield veh, hw, eng, ticks, lock
     finally:
         stop.set()
