@@ -313,3 +313,34 @@ def test_hostile_commands_get_the_same_result_from_the_firmware_and_the_virtual_
         fw.close()
         gcs.close()
         veh.close()
+
+
+def test_the_firmwares_ack_is_addressed_to_the_core_and_a_mode_switched_elsewhere_is_a_fault(core):
+    """ArduSub addresses its COMMAND_ACK to the sender (the core takes an ACK only so,
+    ``MavlinkAutopilot._ack_for_us``), and a mode switched mid-flight by another station
+    (sysid 254 on SERIAL2) reaches the core as the link's fault, naming the mode."""
+    import numpy as np
+    from core.hwlink import autopilot_fault
+
+    def fault():
+        core.send_tau(np.zeros(4))   # the control loop alive: MANUAL_CONTROL flows
+        return autopilot_fault(core.vehicle_armed, core.heartbeat_age(), core.hb.stale_s, 1, core.mode,
+                               "MANUAL", core.mode_age())
+
+    core.set_mode("MANUAL")
+    arm_when_ready(core)
+    acks = [a for a in list(core._acks) if a.command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM]
+    assert acks and all((a.get_srcComponent(), a.target_system, a.target_component) == (1, 255, 190)
+                        for a in acks), [(a.get_srcComponent(), a.target_system, a.target_component)
+                                         for a in acks]
+    assert wait_for(lambda: core.armed and fault() is None, 5.0)
+    other = mavlink2_connection("tcp:127.0.0.1:5763", source_system=254, source_component=190)
+    try:
+        assert other.wait_heartbeat(timeout=10) is not None
+        other.mav.command_long_send(1, 1, mavlink.MAV_CMD_DO_SET_MODE, 0,
+                                    mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, mavlink.SUB_MODE_STABILIZE,
+                                    0, 0, 0, 0, 0)
+        assert wait_for(lambda: core.mode == "STABILIZE" and fault() is not None, 5.0), core.mode
+        assert fault()[0] == "the autopilot is in STABILIZE mode, not MANUAL" and core.vehicle_armed
+    finally:
+        other.close()
