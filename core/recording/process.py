@@ -5,9 +5,11 @@ writer thread of :class:`core.recording.writer.McapRecorder` takes every microse
 (building the JSON messages, the mcap writer: Python holding the GIL) from the loop: a
 recorded run took twice as long. :class:`ProcessRecorder` keeps the loop's side of the
 recorder (the :class:`core.recording.EngineRecorder` interface, the link tap, every Nth frame,
-the configuration records) and hands the items to a child process (``python -m
-core.recording.process``) in which an ordinary lossless :class:`McapRecorder` writes them:
-the same items in the same order, so the file is the one the thread would write
+the configuration records) and hands the items to a child process (:func:`_child_main`,
+started by ``python -S -c`` of ``_BOOT``; by :func:`prestart` ahead of the run's set-up where
+the caller asks, ``sonarservo run --record`` first thing, so that its imports are done by the
+first tick) in which an ordinary lossless :class:`McapRecorder` writes them: the same items in
+the same order, so the file is the one the thread would write
 (tests/test_recording_process.py compares them).
 
 Two ways to the child. **The ring**: memory both processes map (``RING_BYTES``, Linux's
