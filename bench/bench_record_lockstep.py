@@ -13,10 +13,14 @@ child runs beside the loop only when a core is free: under other load the wall r
 the load, the loop-CPU ratio what recording costs the loop itself.
 
 ``--split`` adds a third run to each pair, recorded with the loop's hand-over left out (each
-batch dropped instead of written into the ring and the pipe: the child starts and then
-idles), so that what the loop pays for its own hooks (the tap, the
-items kept, the fix records) shows apart from what it pays for the hand-over and for the
-child writing beside it.
+batch dropped instead of written into the ring and the pipe) and the child that writes
+nothing (``--idle-child``'s: the ring handed back whole, so the stretches' own rows, which
+the tap writes into the ring itself, never wait for room), so that what the loop pays for its
+own hooks (the tap, the items kept, the stretches' rows) shows apart from what it pays for
+the hand-over and for the child writing beside it. (Until session 16 this mode kept the real
+child: told no head, it never read the ring, and the first full ring made the loop wait for
+it for ever; a real recorder's wait hands the batch over first, and gives up on a child that
+exits or stops reading: ``ProcessRecorder._wait_room``.)
 
 ``--idle-child`` adds a run to each pair recorded with the recorder's child replaced by one
 that writes nothing: it hands the whole ring back at once (its tail set past any head the loop
@@ -194,11 +198,11 @@ def main(argv: list[str] | None = None) -> int:
             undo = (_without_hand_over() if mode == "hooks" else _idle_child() if mode == "idle"
                     else (lambda: None))
             try:
-                if mode == "idle":   # (a file its own: the idle child leaves it unfinished)
+                if mode in ("idle", "hooks"):   # (a file its own: the idle child leaves it unfinished)
                     idle_path = os.path.join(tempfile.mkdtemp(prefix="bench-record-"), "idle.mcap")
                 w0, c0 = time.perf_counter(), time.thread_time()
                 run_scenario(sc, args.seed, args.duration, keep_series=False,
-                             record=None if mode == "off" else idle_path if mode == "idle" else path)
+                             record=None if mode == "off" else path if mode == "on" else idle_path)
                 wall, cpu = time.perf_counter() - w0, time.thread_time() - c0
             finally:
                 undo()
@@ -230,9 +234,10 @@ def report_extra(res: dict, label: str = "") -> None:
 
 
 def _without_hand_over():
-    """The process recorder's hand-over left out (``--split``): each batch dropped. Returns the
-    undo."""
+    """The process recorder's hand-over left out (``--split``): each batch dropped, with the
+    child that writes nothing (:func:`_idle_child`). Returns the undo."""
     hand_over = P.ProcessRecorder._hand_over
+    undo_child = _idle_child()
 
     def drop(self):
         self._handed = time.perf_counter()
@@ -242,6 +247,7 @@ def _without_hand_over():
 
     def undo():
         P.ProcessRecorder._hand_over = hand_over
+        undo_child()
     return undo
 
 

@@ -37,8 +37,9 @@ kit's log is counted (``SimLink.count_now``: the link's counts up to date, the k
 for a fix only when it is not quiet), the event's work is done in Python alone (``Engine.stretch_health``; ``Engine.stretch_fix`` on
 the detection the kit delivered, ``Simulator.stretch_detection``), and when it is quiet (no
 link problem; the fix taken with no alert, no mode change) the tick goes on compiled from there
-in the loop's next call (:func:`stretch_loop_nb`'s ``m0``; a recorded run's in Python,
-:func:`_event_tick`), its command sent into the same simulator kit: both kits kept. Not quiet: that tick is finished
+in the loop's next call (:func:`stretch_loop_nb`'s ``m0``; a recorded run's too since session
+16: the recorder's tap records that tick from the kits' arrays, its poll recorded at the
+event), its command sent into the same simulator kit: both kits kept. Not quiet: that tick is finished
 in Python and the stretch ends before it. The calm's end or a watch failing (``BREAK_CALM``, "engine 3") and the
 other stages end it too (``Engine.finish_tick``, the ladder on in Python). A stretch is used
 only where it is exact: the kits say None (an ident, an open tuning segment, ...) and a run
@@ -60,7 +61,7 @@ import numpy as np
 from numba import njit
 
 from core.clock import run_lockstep as run_per_tick
-from core.engine.stretch import (BREAK_FIX, BREAK_HEALTH, K_N_SONAR, K_T, fix_due_nb,
+from core.engine.stretch import (BREAK_FIX, BREAK_HEALTH, K_N_SONAR, fix_due_nb,
                                  quiet_tick_nb, stretch_enabled)
 from core.link import make_safe
 from core.recording.stretch_tap import NO_TAP, tap_tick_nb
@@ -245,13 +246,6 @@ def _python_loop(kits: _Kits, sk: Any, ek: Any, rows: np.ndarray, bound: int, ta
     out[:3] = (bound, 0, 0)
 
 
-#: :func:`_event_tick`'s outcomes: the tick done compiled and its command in the simulator's
-#: kit (the stretch goes on); done compiled but its command refused by the kit (the link's
-#: Python takes it: the stretch ends after the tick, as at SEND_BROKE); finished in Python (the
-#: stretch ends before it: the run's ``on_tick`` is then the caller's)
-EV_ON, EV_REFUSED, EV_PYTHON = range(3)
-
-
 def _event_work(engine: Any, link: Any, kits: _Kits, sk: Any, ek: Any, code: int,
                 rows: np.ndarray, m: int) -> tuple:
     """The work of a stretch's tick the engine's kit broke at an event the kits go on
@@ -289,47 +283,6 @@ def _event_work(engine: Any, link: Any, kits: _Kits, sk: Any, ek: Any, code: int
     if not ok:
         link.note_stretch(sk)
     return ok, det
-
-
-def _event_tick(engine: Any, link: Any, kits: _Kits, sk: Any, ek: Any, code: int,
-                rows: np.ndarray, m: int, tau: np.ndarray, rec: np.ndarray, sp: np.ndarray,
-                r: np.ndarray, state: np.ndarray) -> tuple:
-    """A recorded run's stretch tick broken at its health check (:func:`_event_work`), gone
-    on with in Python: when the work is quiet, the quiet tick again on the same rows and
-    time (it goes on compiled from where it broke; a tick that delivered a detection too
-    goes on to its fix the same way), the tick's record from the engine's objects
-    (``StretchTap.tick_of``) and into ``r`` (:func:`_record`), its command sent into the same
-    simulator kit (:func:`send_tau_nb`). (An unrecorded run goes on in the compiled loop
-    itself: :func:`stretch_loop_nb`'s ``m0``.)
-
-    Returns ``(outcome, fixed)``: :data:`EV_ON` (the stretch goes on); :data:`EV_REFUSED`
-    (the kit refused the command: the tick's record written, its command the caller's to
-    send through the link, the stretch ending after it); :data:`EV_PYTHON` (the event's work
-    was not quiet and finished the tick in Python, or the resumed tick stopped at a later
-    stage, ``Engine.finish_tick``: the simulator's kit ended, the stretch ends before the
-    tick). ``fixed``: whether the tick's fix was taken inside the stretch."""
-    fixed = False
-    while True:
-        ok, det = _event_work(engine, link, kits, sk, ek, code, rows, m)
-        if not ok:
-            return EV_PYTHON, False
-        fixed = fixed or code == BREAK_FIX
-        t = float(ek[8][K_T])
-        c = kits.quiet_tick_nb(ek, rows, m, t, tau, rec)
-        if c == BREAK_FIX and not fixed:   # (the health check's tick delivered: its fix next)
-            code = c
-            continue
-        if c:
-            link.note_stretch(sk)
-            _finish(engine, c, rows, m, None if fixed else det)
-            return EV_PYTHON, False
-        break
-    engine.end_stretch()   # (its poll kept before the event's work: the kit stays the stretch's)
-    kits.tap.tick_of(engine)
-    _record.py_func(r, t, rec, sp, state)
-    if kits.send_tau_nb(sk, tau) == 0:
-        return EV_ON, fixed
-    return EV_REFUSED, fixed
 
 
 def _finish(engine: Any, code: int, rows: np.ndarray, m: int, det: Any) -> None:
@@ -473,35 +426,24 @@ def _run(engine: Any, link: Any, kits: _Kits, n: int, period: float,
                              state, taps, m0)
             j, code, m = out.tolist()
             done += j
-            if tap is not None:   # a recorded run: the ticks' polls and records, the broken
-                if j:             # one's poll (before the Python part records anything)
-                    tap.ticks(j, engine.mode, engine.link.armed)
-                if 0 < code < SEND_BROKE:
-                    tap.poll(rows, m, ek, engine.link.armed)
+            if tap is not None:   # a recorded run: the ticks' polls and records (a tick gone
+                if j:             # on with after its event, the first, had its poll recorded
+                    tap.ticks(j, engine.mode, engine.link.armed, m0 >= 0)   # at the event), the
+                if 0 < code < SEND_BROKE and (j or m0 < 0):   # broken one's poll (before the
+                    tap.poll(rows, m, ek, engine.link.armed)  # Python part records anything)
             if code != BREAK_HEALTH and (code != BREAK_FIX or tap is not None):
                 break
             key = _EVENT_KEYS[code]
             breaks[key] = breaks.get(key, 0) + 1
-            if tap is None:   # the event's work; quiet, its tick goes on in the next call
-                if not _event_work(engine, link, kits, sk, ek, code, rows, m)[0]:
-                    sk = None     # (its kit ended)
-                    break
-                if code == BREAK_FIX:   # (the run checks the fix as on_tick would: its
-                    fixes.append((done, engine.last_fix, engine.fixes_accepted,   # tick's row,
-                                  engine.frame_id))                               # the counts)
-                m0 = m
-                continue
-            ev, fixed = _event_tick(engine, link, kits, sk, ek, code, rows, m, tau, rec, sp,
-                                    recs[done], state)
-            if ev == EV_PYTHON:
-                sk = None         # (its kit ended)
+            # the event's work; quiet, its tick goes on in the next call (a recorded run's too:
+            # the tap records it from the kits' arrays, its poll recorded already)
+            if not _event_work(engine, link, kits, sk, ek, code, rows, m)[0]:
+                sk = None     # (its kit ended)
                 break
-            if fixed:
-                fixes.append((done, engine.last_fix, engine.fixes_accepted, engine.frame_id))
-            done += 1
-            if ev == EV_REFUSED:
-                code = SEND_BROKE
-                break
+            if code == BREAK_FIX:   # (the run checks the fix as on_tick would: its tick's
+                fixes.append((done, engine.last_fix, engine.fixes_accepted,   # row, the
+                              engine.frame_id))                               # counts)
+            m0 = m
         idle = 0
         det = None
         if sk is not None:
@@ -519,7 +461,7 @@ def _run(engine: Any, link: Any, kits: _Kits, n: int, period: float,
         if code == 0:
             continue
         if sk is None and 0 < code < SEND_BROKE:   # (its work, or a later stage, done in
-            if on_tick is not None:                # Python: _event_work, _event_tick)
+            if on_tick is not None:                # Python: _event_work)
                 on_tick(engine)
             python["break"] = python.get("break", 0) + 1
             k += 1

@@ -33,8 +33,11 @@ A tick the engine's kit breaks (``Engine.finish_tick`` finishes it in Python, or
 check: ``Engine.stretch_health``) records its poll here (:meth:`StretchTap.poll`: the samples
 of its rows, in the recorder's list as the tap would have put them) before the Python part
 records anything; its tick record is then the engine's own (``write_tick``), or, for a health
-tick that goes on compiled, :meth:`StretchTap.tick_of` of the engine's objects
-(``Engine.end_stretch`` made them).
+tick that goes on compiled (the driver's next loop call), the tap's as any quiet tick's, that
+tick alone (:meth:`StretchTap.ticks`' ``bare_first``: no poll in its row, the poll written
+before it). Until session 16 a recorded run's health tick went on in Python (the quiet tick
+again, ``Engine.end_stretch``, its record from the engine's objects): 441 of a 120 s run's
+ticks, about a third of what recording cost the loop.
 """
 from __future__ import annotations
 
@@ -251,7 +254,7 @@ class StretchTap:
     """The lockstep recorder's side of a recorded run's stretches (the module docstring):
     ``arrays`` for the driver's compiled loop (:func:`tap_tick_nb`), and the calls the driver
     makes at a stretch's end (:meth:`ticks`) and at a tick its engine kit breaks
-    (:meth:`poll`, :meth:`tick_of`). Made by ``ProcessRecorder.stretch_tap``; while
+    (:meth:`poll`). Made by ``ProcessRecorder.stretch_tap``; while
     :attr:`open` the engine hands out kits with the recorder on (``Engine._kit_inputs_hold``:
     the recorder's ``stretch_tap_open``)."""
 
@@ -289,11 +292,13 @@ class StretchTap:
                          np.array([keys[k][1] for k in ks], dtype=np.int64))
         return self._tab
 
-    def ticks(self, j: int, mode: str, armed: bool) -> None:
+    def ticks(self, j: int, mode: str, armed: bool, bare_first: bool = False) -> None:
         """The stretch's ``j`` ticks kept by :func:`tap_tick_nb` into the ring after what the
         recorder holds (its list written first), as the per-tick path's polls and ticks; the
         child told when the recorder's hand-over is due (``HAND_OVER_TICKS``, ``HAND_OVER_S``).
-        ``mode``: the engine's (a stretch changes none); ``armed``: the link's."""
+        ``mode``: the engine's (a stretch changes none); ``armed``: the link's;
+        ``bare_first``: the first tick is one gone on with after its event, its poll
+        recorded then (:meth:`poll`): that tick's record alone."""
         rec = self.rec
         if rec._stopped:   # (as _write_ring counts them: a poll and a tick each)
             rec._dropped_loop += 2 * j
@@ -314,12 +319,13 @@ class StretchTap:
         keys, nums, nf = self._table(block, j)
         out, mem = self._out, self._mem
         a = 1.0 if armed else 0.0
-        i, bare = 0, False
+        i, bare = 0, bare_first
         while i < j:
             ring_rows_nb(mem, rec._head, rec._limit, self._ring_bytes, block, trows, i, j, keys,
                          nums, nf, m, ek, a, bare, out)
+            i0 = i
             i, rec._head, why, need = out.tolist()
-            bare = False
+            bare = bare and i == i0   # (a bare tick not written for want of room: still bare)
             if why == 2:   # no room: the child's tail read again, waited for (never dropped)
                 if rec._room(need) < 0:   # (the recording stopped)
                     rec._dropped_loop += 2 * (j - i)
@@ -337,10 +343,3 @@ class StretchTap:
         """The poll of a tick the engine's kit broke (its rows ``rows[:m]``, its time the
         kit's), kept as the tap keeps a poll, before the tick's Python part records anything."""
         self.rec._pend.append((samples_of_rows(rows, m), armed, float(ek[8][K_T])))
-
-    def tick_of(self, engine) -> None:
-        """The tick record of a tick finished compiled after its Python health check, from the
-        engine's objects (``Engine.end_stretch`` made them), as ``Engine.tick`` hands it over."""
-        tau = engine.tau.tolist()
-        self.rec.write_tick(engine.t, (engine.mode, engine._tick_samples, engine.estimate, tau,
-                                       engine.errors), engine.tick_record)
