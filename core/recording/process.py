@@ -62,6 +62,7 @@ import mmap
 import operator
 import os
 import pickle
+import select
 import struct
 import subprocess
 import sys
@@ -100,6 +101,13 @@ HAND_OVER_TICKS = 200
 #: or a text, goes in its place among them: :meth:`ProcessRecorder._put` writes the entries
 #: kept before it first)
 HAND_OVER_S = 0.05
+#: the loop gives up on a child that takes nothing for this long, s, while the loop waits on
+#: it (for the ring's room, or to write into the full pipe): a child alive but stuck (stopped,
+#: its disk hung) would otherwise hold the run for ever. The recording stops with the reason
+#: (the recorder's health row stale, saying so), the run goes on unrecorded and the close
+#: kills the child (the file left unfinished, as a killed core's: ``sonarservo recover``). A
+#: child that writes at all reads far more often than this (every hand-over)
+STALL_S = 30.0
 #: the room asked for in the pipe to the child, bytes (Linux's default limit for a process
 #: without privileges, /proc/sys/fs/pipe-max-size): several batches with a frame each
 PIPE_BYTES = 1 << 20
@@ -421,6 +429,7 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
             raise
         self._out = self._proc.stdin.fileno()
         _widen(self._out)
+        self._stuck = False         # the child took nothing for STALL_S: the close kills it
         # the software's version handed over (the child would look it up again: ~20 ms of its
         # start-up in importlib.metadata)
         _send(self._out, (self.path, self.frame_every, self.max_pending_frames,
@@ -429,6 +438,8 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
         os.close(lock._fd)          # the child's copy holds the lock
         lock._fd = None
         os.close(ring_fd)           # (the mapping stays)
+        # the loop's writes never wait for ever on a child that has stopped reading (_send_out)
+        os.set_blocking(self._out, False)
         # the ring's pages made beside the loop's start-up, done before the loop first writes
         # it (_write_ring joins it)
         self._filling: threading.Thread | None = threading.Thread(
@@ -521,8 +532,11 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
             return
         batch, self._batch = self._batch, []
         head, self._told = self._head, self._head
+        if self._stuck:
+            self._dropped_loop += len(batch)
+            return
         try:
-            _send(self._out, ("items", head, batch))
+            self._send_out(("items", head, batch))
         except (BrokenPipeError, OSError):
             self._dropped_loop += len(batch)
         except (pickle.PicklingError, TypeError, AttributeError):
@@ -531,13 +545,45 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
                 if item[0] == "tick":
                     item = ("rec", "tick", item[1], item[3](*item[2]))
                 try:
-                    _send(self._out, ("items", pos, [(pos, ns, item)]))
+                    self._send_out(("items", pos, [(pos, ns, item)]))
                 except Exception:  # noqa: BLE001 - what cannot be sent is counted, never raised
                     self._dropped_loop += 1
             try:
-                _send(self._out, ("items", head, []))
+                self._send_out(("items", head, []))
             except OSError:
                 pass
+
+    def _send_out(self, obj: Any) -> None:
+        """``obj`` to the child through the pipe (non-blocking: :func:`_send`'s framing), waiting
+        while the pipe is full for at most :data:`STALL_S` of the child taking nothing; then
+        the recording stops (:meth:`_stall`) and OSError (what was not sent is dropped)."""
+        data = _dumps(obj)
+        view = memoryview(_LEN.pack(len(data)) + data)
+        since = None
+        while view:
+            try:
+                view = view[os.write(self._out, view):]
+                since = None
+                continue
+            except BlockingIOError:
+                pass
+            now = _perf_counter()
+            if since is None:
+                since = now
+            elif now - since >= STALL_S:
+                self._stall()
+                raise OSError("the recorder process takes nothing")
+            select.select([], [self._out], [], 0.05)
+
+    def _stall(self) -> None:
+        """The child took nothing for :data:`STALL_S` while the loop waited on it: the
+        recording stops with that reason (the close kills the child)."""
+        with self._lock:
+            self._stuck = self._stopped = True
+            if self._status.get("failure") is None:
+                self._status = {**self._status, "failure": (
+                    f"recording stopped: the recorder process took nothing for {STALL_S:g} s "
+                    f"writing {self.path} (stuck); killed at the close, the file left unfinished")}
 
     def _name(self, obj: Any) -> float:
         """The number of a mode or a tuple of keys in the ring, told to the child (through the
@@ -572,13 +618,20 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
         recording stopped or the child is gone first)."""
         self.ring_waits += 1
         self._hand_over()    # what it has to read
+        tail, since = self._limit - RING_BYTES, _perf_counter()
         while True:
             if self._stopped or not self._reader.is_alive():
                 return False
             time.sleep(0.0005)
-            self._limit = _Q.unpack_from(self._ring, 0)[0] + RING_BYTES
+            got = _Q.unpack_from(self._ring, 0)[0]
+            self._limit = got + RING_BYTES
             if end <= self._limit:
                 return True
+            if got != tail:   # (the child reads on: no stall)
+                tail, since = got, _perf_counter()
+            elif _perf_counter() - since >= STALL_S:
+                self._stall()
+                return False
 
     def write(self, kind: str, t: float, payload: dict | None = None) -> None:
         """An engine record; an applied command that changes the configuration also records
@@ -772,8 +825,8 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
         :attr:`stretch_tap_open` set until :meth:`stretch_tap_done`."""
         from core.recording import stretch_tap as ST
         # (the ring's layout as the tap writes it is this module's: checked where both are seen)
-        assert (_TICK, _WRAP, _RING_AT, _TICK_HEAD.size) == (ST._TICK, ST._WRAP, 8 * ST._RING_AT8,
-                                                            8 * ST._HEAD_N)
+        assert (_TICK, _POLL, _WRAP, _RING_AT, _TICK_HEAD.size, _POLL_HEAD.size) == (
+            ST._TICK, ST._POLL, ST._WRAP, 8 * ST._RING_AT8, 8 * ST._HEAD_N, 32)
         tap = ST.StretchTap(self, ticks, rows_per_tick, RING_BYTES)
         self.stretch_tap_open = True
         return tap
@@ -827,7 +880,7 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
         self._engine = engine
         if self._anchor is None:
             self._anchor = (time.time_ns(), float(engine.t))
-            _send(self._out, ("anchor", self._anchor))
+            self._send_out(("anchor", self._anchor))
         self._put(("config", engine.t, start_config(engine, source, self._anchor, True)))
         state = start_state(engine)
         if state is not None:
@@ -877,8 +930,14 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
             return
         self._hand_over()
         self._closed = self._stopped = True
+        if not self._stuck:
+            try:
+                self._send_out(("close",))
+            except OSError:
+                pass
+        if self._stuck:   # (a child that took nothing for STALL_S, or the close's own wait)
+            self._proc.kill()
         try:
-            _send(self._out, ("close",))
             self._proc.stdin.close()
         except OSError:
             pass

@@ -76,9 +76,9 @@ KIND_FIELDS = {KIND_DVL: 6, KIND_GYRO: 3, KIND_ATT: 4, KIND_DEPTH: 2}
 KIND_CLASSES = {KIND_DVL: DvlSample, KIND_GYRO: GyroSample, KIND_ATT: AttitudeSample,
                 KIND_DEPTH: DepthSample}
 
-# the ring's record codes and layout (core.recording.process: _TICK, _WRAP, _RING_AT, the
-# tick head's 36 floats); checked against that module when a tap is made
-_TICK, _WRAP = 1.0, 3.0
+# the ring's record codes and layout (core.recording.process: _TICK, _POLL, _WRAP, _RING_AT,
+# the tick head's 36 floats); checked against that module when a tap is made
+_TICK, _POLL, _WRAP = 1.0, 2.0, 3.0
 _RING_AT8 = 8          # the ring's start in float64s (64 bytes of header before it)
 _HEAD_N = 36           # a tick record's head, float64s
 
@@ -250,6 +250,31 @@ def ring_rows_nb(mem, head, limit, size, block, trows, i0, j, keys, nums, nfield
     out[0], out[1], out[2], out[3] = j, head, 0, 0
 
 
+@njit(cache=True)
+def ring_poll_nb(mem, head, limit, size, rows, m, num, nfields, t, armed, out):  # pragma: no cover - compiled
+    """A poll's rows ``rows[:m]`` into the ring (``mem`` as :func:`ring_rows_nb`'s) from byte
+    ``head`` on, no record past ``limit``: one ``_POLL`` record (code, its classes' name
+    ``num``, t, ``armed``, each row's sample's fields: ``nfields`` in all), as the per-tick
+    path's ``ProcessRecorder._ring_poll`` packs it, a wrap mark where it would run past the
+    ring's end. ``out`` = (1 written or 0 no room, the head, its record's bytes)."""
+    need = 8 * (4 + nfields)
+    off = head & (size - 1)
+    skip = size - off if off + need > size else 0
+    if head + skip + need > limit:
+        out[0], out[1], out[2] = 0, head, need
+        return
+    if skip:
+        mem[_RING_AT8 + off // 8] = _WRAP
+        head += skip
+        off = 0
+    b = _RING_AT8 + off // 8
+    mem[b], mem[b + 1], mem[b + 2], mem[b + 3] = _POLL, num, t, armed
+    c = b + 4
+    for q in range(m):
+        c += _sample_fields(mem, c, rows[q])
+    out[0], out[1], out[2] = 1, head + need, need
+
+
 class StretchTap:
     """The lockstep recorder's side of a recorded run's stretches (the module docstring):
     ``arrays`` for the driver's compiled loop (:func:`tap_tick_nb`), and the calls the driver
@@ -271,26 +296,25 @@ class StretchTap:
         """The tap done (the run's end): the ring's view let go (the recorder closes it)."""
         self._mem = None
 
-    def _table(self, block: np.ndarray, j: int) -> tuple:
-        """The kinds' keys of ticks ``[:j]`` with their classes' names (new ones named: told
-        to the child through the pipe in their place, before the ticks that use them)."""
-        rec, keys = self.rec, self._keys
-        new = False
-        for key in set(block[:j, T_KEY].tolist()):
-            if key in keys or key < 0.0:
-                continue
-            kinds = kinds_of_key(key)
-            classes = tuple(KIND_CLASSES[k] for k in kinds)
-            sig = rec._sigs.get(classes, 0)
-            if sig == 0:
-                sig = rec._signature(classes)
-            keys[key] = (sig[0], sum(KIND_FIELDS[k] for k in kinds))
-            new = True
-        if new or self._tab[0].shape[0] != len(keys):
-            ks = list(keys)
-            self._tab = (np.array(ks, dtype=np.float64), np.array([keys[k][0] for k in ks]),
-                         np.array([keys[k][1] for k in ks], dtype=np.int64))
-        return self._tab
+    def _key(self, key: float) -> tuple | None:
+        """A kinds' key's (its classes' name, the fields' count), the name made the first
+        time (told to the child through the pipe in its place, before the ticks that use
+        it) and the table :func:`ring_rows_nb` looks keys up in remade; None for -1 (a poll
+        too long for a key)."""
+        got = self._keys.get(key)
+        if got is not None or key < 0.0:
+            return got
+        rec = self.rec
+        kinds = kinds_of_key(key)
+        classes = tuple(KIND_CLASSES[k] for k in kinds)
+        sig = rec._sigs.get(classes, 0)
+        if sig == 0:
+            sig = rec._signature(classes)
+        got = self._keys[key] = (sig[0], sum(KIND_FIELDS[k] for k in kinds))
+        ks = list(self._keys)
+        self._tab = (np.array(ks, dtype=np.float64), np.array([self._keys[k][0] for k in ks]),
+                     np.array([self._keys[k][1] for k in ks], dtype=np.int64))
+        return got
 
     def ticks(self, j: int, mode: str, armed: bool, bare_first: bool = False) -> None:
         """The stretch's ``j`` ticks kept by :func:`tap_tick_nb` into the ring after what the
@@ -316,11 +340,11 @@ class StretchTap:
         if ek is None:
             ek = rec._name(ERROR_KEYS)
         block, trows, _ = self.arrays
-        keys, nums, nf = self._table(block, j)
         out, mem = self._out, self._mem
         a = 1.0 if armed else 0.0
         i, bare = 0, bare_first
         while i < j:
+            keys, nums, nf = self._tab
             ring_rows_nb(mem, rec._head, rec._limit, self._ring_bytes, block, trows, i, j, keys,
                          nums, nf, m, ek, a, bare, out)
             i0 = i
@@ -330,7 +354,9 @@ class StretchTap:
                 if rec._room(need) < 0:   # (the recording stopped)
                     rec._dropped_loop += 2 * (j - i)
                     return
-            elif why == 1:  # a poll the ring's key cannot say: the per-tick tap's way
+            elif why == 1 and self._key(float(block[i, T_KEY])) is None:
+                # a poll the ring's key cannot say: the per-tick tap's way (a key not yet in
+                # the table is named by _key and the call goes on with it)
                 r = block[i]
                 at, n = int(r[T_AT]), int(r[T_M])
                 rec._pend.append((samples_of_rows(trows[at:at + n], n), armed, float(r[T_T])))
@@ -341,5 +367,30 @@ class StretchTap:
 
     def poll(self, rows: np.ndarray, m: int, ek: tuple, armed: bool) -> None:
         """The poll of a tick the engine's kit broke (its rows ``rows[:m]``, its time the
-        kit's), kept as the tap keeps a poll, before the tick's Python part records anything."""
-        self.rec._pend.append((samples_of_rows(rows, m), armed, float(ek[8][K_T])))
+        kit's), recorded before the tick's Python part records anything: written into the
+        ring at once, after what the recorder holds (its list written first), by
+        :func:`ring_poll_nb`, the record the per-tick path's ``_ring_poll`` writes of the
+        same samples (its tick's record then goes alone: the engine's ``write_tick``, or the
+        tap's bare tick, :meth:`ticks`); a poll too long for a kinds' key kept in the
+        recorder's list as the tap keeps a poll."""
+        rec = self.rec
+        t = float(ek[8][K_T])
+        got = self._key(kinds_key(rows[:m, 0].tolist())) if not rec._stopped else None
+        if got is None:
+            rec._pend.append((samples_of_rows(rows, m), armed, t))
+            return
+        if rec._pend:
+            rec._write_ring()
+        if rec._filling is not None:
+            rec._filling.join()
+            rec._filling = None
+        out = self._out
+        while True:
+            ring_poll_nb(self._mem, rec._head, rec._limit, self._ring_bytes, rows, m, got[0],
+                         got[1], t, 1.0 if armed else 0.0, out)
+            done, rec._head, need = out[:3].tolist()
+            if done:
+                return
+            if rec._room(need) < 0:   # (the recording stopped while the loop waited)
+                rec._dropped_loop += 1
+                return
