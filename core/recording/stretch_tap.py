@@ -316,6 +316,16 @@ class StretchTap:
                      np.array([self._keys[k][1] for k in ks], dtype=np.int64))
         return got
 
+    def _after_held(self) -> None:
+        """Before the tap writes into the ring: what the recorder holds written first (its
+        list: in their place before the tap's records), the ring's pages made."""
+        rec = self.rec
+        if rec._pend:
+            rec._write_ring()
+        if rec._filling is not None:
+            rec._filling.join()
+            rec._filling = None
+
     def ticks(self, j: int, mode: str, armed: bool, bare_first: bool = False) -> None:
         """The stretch's ``j`` ticks kept by :func:`tap_tick_nb` into the ring after what the
         recorder holds (its list written first), as the per-tick path's polls and ticks; the
@@ -327,11 +337,7 @@ class StretchTap:
         if rec._stopped:   # (as _write_ring counts them: a poll and a tick each)
             rec._dropped_loop += 2 * j
             return
-        if rec._pend:
-            rec._write_ring()
-        if rec._filling is not None:
-            rec._filling.join()
-            rec._filling = None
+        self._after_held()
         names = rec._names
         m = names.get(mode)
         if m is None:
@@ -379,11 +385,7 @@ class StretchTap:
         if got is None:
             rec._pend.append((samples_of_rows(rows, m), armed, t))
             return
-        if rec._pend:
-            rec._write_ring()
-        if rec._filling is not None:
-            rec._filling.join()
-            rec._filling = None
+        self._after_held()
         out = self._out
         while True:
             ring_poll_nb(self._mem, rec._head, rec._limit, self._ring_bytes, rows, m, got[0],
