@@ -22,7 +22,7 @@ from numba import njit
 from core.messages import (AttitudeSample, DepthSample, DvlSample, GyroSample, LinkHealth,
                            SonarBeam, SonarDetection, SonarFrame, slot_maker)
 from sim.simulator import (_K_K, _K_LOG, _K_LOGAT, _K_PERIODS, _LOG_SONAR, SK_CTL,
-                           STRETCH_PERIODS, SimKit, Simulator, _periods_before)
+                           STRETCH_PERIODS, SimKit, Simulator, _periods_before, kit_time_nb)
 
 #: device name of each sample type
 DEVICE_OF = {DvlSample: "dvl", GyroSample: "gyro", AttitudeSample: "attitude",
@@ -171,6 +171,50 @@ def count_log_nb(log, times, rows, newest, rate_age):  # pragma: no cover - comp
                           False, 0.0, 0.0, 0.0, rate_age)
 
 
+#: the health kit's counters (int64, :meth:`SimLink.health_kit`): whether the kit is a link's
+#: (0: :data:`NO_HEALTH`), the times the rows hold (the link's ``_held``), the checks
+#: :func:`health_ok_nb` found quiet (the driver's statistics; it zeroes them)
+HK_ON, HK_HELD, HK_CHECKS = range(3)
+#: a health kit of no link (:func:`health_ok_nb` answers False: the check is Python's)
+NO_HEALTH = (np.empty((0, 0)), np.zeros((0, 4), np.int64), np.empty(0), np.empty((2, 0)),
+             np.empty(0), np.zeros(1), np.zeros(3, np.int64))
+
+
+@njit(cache=True)
+def health_ok_nb(hk, sk):  # pragma: no cover - compiled
+    """:meth:`SimLink.health_ok` in a stretch, on the link's arrays (``hk``,
+    :meth:`SimLink.health_kit`) and the simulator's kit ``sk``: the kit's log so far counted
+    and emptied (:meth:`SimLink.count_now`), the window cut and each device's rate and age
+    measured at the kit's time (:meth:`SimLink._measure`, nothing else waiting to be
+    counted: the kit is given only then), and True when every device is fresh (``age <=
+    stale_s``; a stretch runs only while no device is unplugged, ``FaultInjector.
+    quiet_until``, and on an open link). False: a device is not fresh, or the rows have no
+    room for the log (the link's Python widens them), or ``hk`` is :data:`NO_HEALTH`; the
+    caller then asks the link in Python, which finds the same figures (counting an emptied
+    log and measuring again at the same time change nothing)."""
+    times, rows, newest, rate_age, stale, fl, it = hk
+    if it[HK_ON] == 0:
+        return False
+    ctl = sk[SK_CTL]
+    L = np.int64(ctl[_K_LOG])
+    if it[HK_HELD] + L > times.shape[1]:
+        return False
+    if L:
+        a = np.int64(ctl[_K_LOGAT])
+        it[HK_HELD] = count_log_nb(ctl[a:a + 2 * L].reshape(L, 2), times, rows, newest, rate_age)
+        ctl[_K_LOG] = 0.0
+    now = kit_time_nb(sk)
+    window = fl[0]
+    span = min(window, now) if now > 0 else 0.0
+    it[HK_HELD] = count_times_nb(np.zeros(0), np.zeros(0, np.intp), times, rows, newest, True,
+                                 now - window, now, span, rate_age)
+    for d in range(stale.shape[0]):
+        if not rate_age[1, d] <= stale[d]:
+            return False
+    it[HK_CHECKS] += 1
+    return True
+
+
 class SimLink:
     """A :class:`core.link.Link` onto a :class:`~sim.simulator.Simulator`.
 
@@ -209,6 +253,11 @@ class SimLink:
         self._newest = np.full(len(DEVICES), -math.inf)
         #: the kernel's answer: each device's rate (row 0, Hz) and age (row 1, s)
         self._rate_age = np.empty((2, len(DEVICES)))
+        #: the health kit's counters (:data:`HK_ON` ...: ``_held`` is its HK_HELD) and the
+        #: kit itself (:meth:`health_kit`; made again when the rows are widened)
+        self._hk_it = np.array([1, 0, 0], dtype=np.int64)
+        self._hk: tuple | None = None
+        self._hk_key: tuple = ()
         #: the times the rows hold (the kernel's count after each call); the kernel loaded
         #: from numba's cache here, with no time to count, not at the first health call
         #: (a run's loop, a real-time loop's first quarter second)
@@ -224,6 +273,15 @@ class SimLink:
         self._advance_n: tuple[float, int] = (math.nan, 0)
         self._closed = False
         self.faults = faults
+
+    @property
+    def _held(self) -> int:
+        """The times the rows hold (the kernel's count after each call)."""
+        return int(self._hk_it[HK_HELD])
+
+    @_held.setter
+    def _held(self, n: int) -> None:
+        self._hk_it[HK_HELD] = n
 
     # ---------------------------------------------------------------- clock and stepping
     def now(self) -> float:
@@ -363,6 +421,25 @@ class SimLink:
                                f"({self._times_buf.shape[1]} times; not widened for {L} new)")
         self._held = held
         ctl[_K_LOG] = 0.0
+
+    def health_kit(self) -> tuple:
+        """The link's arrays for :func:`health_ok_nb` (a stretch's 4 Hz health check in the
+        compiled loop: the times' rows, the newest times, the rates and ages, each device's
+        ``stale_s`` in :data:`DEVICES`' order, ``window_s``, the counters :data:`HK_ON` ...),
+        or :data:`NO_HEALTH` where :meth:`health_ok` would not answer from them alone: its
+        :meth:`health` not this class's own, the link closed, samples or commands' times
+        waiting to be counted (the kit's log would be counted before them). Valid until the
+        link's Python counts again (ask again after it: the rows may have been widened)."""
+        if (self._closed or self._uncounted or self._tau_times or self._queue
+                or type(self).health is not SimLink.health or "health" in self.__dict__):
+            return NO_HEALTH
+        hk, key = self._hk, (self._times_buf, self.window_s, self.stale_s)
+        if hk is None or key[0] is not hk[0] or key[1:] != self._hk_key[1:]:
+            stale = np.array([self.stale_s[d] for d in DEVICES])
+            hk = self._hk = (self._times_buf, self._rows, self._newest, self._rate_age, stale,
+                             np.array([self.window_s]), self._hk_it)
+            self._hk_key = (self._times_buf, self.window_s, dict(self.stale_s))
+        return hk
 
     def _collect(self) -> None:
         new = self.sim.drain()

@@ -61,10 +61,11 @@ from numba import njit
 
 from core.clock import run_lockstep as run_per_tick
 from core.engine.stretch import (BREAK_FIX, BREAK_HEALTH, K_N_SONAR, K_T, fix_due_nb,
-                                 quiet_tick_nb, stretch_enabled)
+                                 health_quiet_nb, quiet_tick_nb, stretch_enabled)
 from core.link import make_safe
 from core.recording.stretch_tap import NO_TAP, tap_tick_nb
 from core.sample_rows import ROW_COLUMNS
+from sim.link import HK_CHECKS, NO_HEALTH, health_ok_nb
 from sim.simulator import SK_BUF, kit_detection_nb, kit_time_nb, send_tau_nb, sim_tick_nb
 
 #: the longest stretch, ticks (its records' block; the run's block flush bounds it too:
@@ -174,7 +175,7 @@ def _record(r, t, rec, sp, state):  # pragma: no cover - compiled
 
 
 @njit(cache=True)
-def stretch_loop_nb(sk, ek, rows, bound, tau, rec, sp, recs, out, tap, m0):  # pragma: no cover - compiled
+def stretch_loop_nb(sk, ek, rows, bound, tau, rec, sp, recs, out, tap, m0, hk):  # pragma: no cover - compiled
     """A stretch's ticks, at most ``bound``: per tick the simulator's period (``sim_tick_nb``),
     the engine's quiet tick from its rows (``quiet_tick_nb``) and its command (``send_tau_nb``),
     and the run's record of the tick into ``recs[j]`` (:func:`_record`: the simulator's state
@@ -186,7 +187,13 @@ def stretch_loop_nb(sk, ek, rows, bound, tau, rec, sp, recs, out, tap, m0):  # p
     ``m0`` >= 0: the first tick is the one an event broke (:func:`_event_work` found it
     quiet), its period done and its rows ``rows[:m0]``: its quiet tick goes on from where it
     broke (the engine's kit says where: ``K_RESUME``), then its command and record as any
-    tick's; -1: every tick from its period."""
+    tick's; -1: every tick from its period.
+
+    ``hk``: the link's health kit (``SimLink.health_kit``; ``sim.link.NO_HEALTH``: none): a
+    tick broken at its 4 Hz health check (``BREAK_HEALTH``) is judged here first
+    (``sim.link.health_ok_nb``, ``SimLink.health_ok`` on the link's arrays) and, every device
+    fresh, goes on compiled from the calm (``core.engine.stretch.health_quiet_nb``, what
+    ``Engine.stretch_health`` does then); else the loop stops there for the Python check."""
     buf = sk[SK_BUF]
     for j in range(bound):
         if j == 0 and m0 >= 0:
@@ -200,6 +207,9 @@ def stretch_loop_nb(sk, ek, rows, bound, tau, rec, sp, recs, out, tap, m0):  # p
                 fix_due_nb(ek)
         t = kit_time_nb(sk)
         c = quiet_tick_nb(ek, rows, m, t, tau, rec)
+        if c == BREAK_HEALTH and health_ok_nb(hk, sk):   # (quiet: the tick goes on)
+            health_quiet_nb(ek, t)
+            c = quiet_tick_nb(ek, rows, m, t, tau, rec)
         if c != 0:
             out[0], out[1], out[2] = j, c, m
             return
@@ -214,7 +224,8 @@ def stretch_loop_nb(sk, ek, rows, bound, tau, rec, sp, recs, out, tap, m0):  # p
 
 def _python_loop(kits: _Kits, sk: Any, ek: Any, rows: np.ndarray, bound: int, tau: np.ndarray,
                  rec: np.ndarray, sp: np.ndarray, recs: np.ndarray, out: np.ndarray,
-                 state: np.ndarray, tap: tuple = NO_TAP, m0: int = -1) -> None:
+                 state: np.ndarray, tap: tuple = NO_TAP, m0: int = -1,
+                 hk: tuple = NO_HEALTH) -> None:
     """:func:`stretch_loop_nb`'s loop in Python over the kits' calls (a kit of Python
     functions: tests/test_stretch_run.py)."""
     sim_tick_nb, quiet_tick_nb, send_tau_nb, now = (kits.sim_tick_nb, kits.quiet_tick_nb,
@@ -233,6 +244,9 @@ def _python_loop(kits: _Kits, sk: Any, ek: Any, rows: np.ndarray, bound: int, ta
                 fix_due(ek)
         t = now(sk)
         c = quiet_tick_nb(ek, rows, m, t, tau, rec)
+        if c == BREAK_HEALTH and health_ok_nb.py_func(hk, sk):
+            health_quiet_nb.py_func(ek, t)
+            c = quiet_tick_nb(ek, rows, m, t, tau, rec)
         if c:
             out[:3] = (j, c, m)
             return
@@ -409,6 +423,10 @@ def _run(engine: Any, link: Any, kits: _Kits, n: int, period: float,
     tap = kits.tap
     taps = tap.arrays if tap is not None else NO_TAP
     python, breaks = st.python, st.breaks
+    # the link's health kit (sim.link.SimLink.health_kit), its counters (the checks found
+    # quiet compiled: "engine 6" breaks gone on with, as the Python check's)
+    health_kit = getattr(link, "health_kit", None) if hasattr(engine, "health_in_kit") else None
+    hk_it = link._hk_it if health_kit is not None else None
     k = 0
     idle = wait = 0     # the ticks refused in a row; those left to run without asking
     why_idle = ""
@@ -458,7 +476,7 @@ def _run(engine: Any, link: Any, kits: _Kits, n: int, period: float,
             continue
         if loop is not None and not _LOOP_LOADED:   # (a call with no tick loads the loop)
             w0, c0 = time.perf_counter(), time.process_time()
-            loop(sk, ek, rows, 0, tau, rec, sp, recs, out, taps, -1)
+            loop(sk, ek, rows, 0, tau, rec, sp, recs, out, taps, -1, NO_HEALTH)
             _LOOP_LOADED.append(True)
             st.warm_s += time.perf_counter() - w0
             st.warm_cpu_s += time.process_time() - c0
@@ -466,11 +484,16 @@ def _run(engine: Any, link: Any, kits: _Kits, n: int, period: float,
         fixes = []        # the fixes taken in it (on_stretch's)
         m0 = -1           # the rows of the tick an event broke, gone on with (-1: none)
         while True:       # (again after each event the kits go on through: _event_work)
+            # the link's health kit: the health check compiled where the engine takes the
+            # link's word (asked again after each event's Python; not in a recorded run,
+            # whose tap records the check's tick from the engine's objects)
+            hk = (health_kit() if health_kit is not None and tap is None
+                  and engine.health_in_kit() else NO_HEALTH)
             if loop is not None:
-                loop(sk, ek, rows, bound - done, tau, rec, sp, recs[done:], out, taps, m0)
+                loop(sk, ek, rows, bound - done, tau, rec, sp, recs[done:], out, taps, m0, hk)
             else:
                 _python_loop(kits, sk, ek, rows, bound - done, tau, rec, sp, recs[done:], out,
-                             state, taps, m0)
+                             state, taps, m0, hk)
             j, code, m = out.tolist()
             done += j
             if tap is not None:   # a recorded run: the ticks' polls and records, the broken
@@ -540,4 +563,8 @@ def _run(engine: Any, link: Any, kits: _Kits, n: int, period: float,
                 on_tick(engine)
             python["break"] = python.get("break", 0) + 1
             k += 1
+    if hk_it is not None and hk_it[HK_CHECKS]:
+        key = _EVENT_KEYS[BREAK_HEALTH]
+        breaks[key] = breaks.get(key, 0) + int(hk_it[HK_CHECKS])
+        hk_it[HK_CHECKS] = 0
     st.ticks += n

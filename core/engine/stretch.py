@@ -193,6 +193,18 @@ def fix_due_nb(ek, n: int = 1) -> None:
 
 
 @njit(cache=True)
+def health_quiet_nb(ek, t: float) -> None:
+    """The tick at ``t`` broken at :data:`BREAK_HEALTH` whose check found no link problem
+    (a stretch driver's compiled check, ``sim.link.health_ok_nb``): the kit set as
+    ``Engine._health_break`` sets it, the check's time taken (``ModeLadder._update_mode``'s
+    ``_health_t``; ``Engine.end_stretch`` puts it back) and the next :func:`quiet_tick_nb`
+    call on the same rows going on from the calm."""
+    ke = ek[8]
+    ke[K_HEALTH_T] = t
+    ke[K_RESUME] = _RESUME_HEALTH
+
+
+@njit(cache=True)
 def quiet_tick_nb(ek, rows: np.ndarray, m: int, t: float, tau_out: np.ndarray,
                   rec_out: np.ndarray) -> int:
     """The engine's quiet tick at ``t`` (s) from the sample rows ``rows[:m]`` (the module
@@ -587,6 +599,7 @@ class Stretch:
         if kit is None:
             return
         ke = kit[8].tolist()
+        self._health_t = ke[K_HEALTH_T]   # (a check found quiet compiled: health_quiet_nb)
         fu = self.fusion
         seen = self._kit_seen
         # the intake's objects (also of a broken tick's intake: its stage goes on from them)
@@ -692,6 +705,14 @@ class Stretch:
         if link_problem is None:
             ke[K_RESUME] = _RESUME_HEALTH
         return link_problem
+
+    def health_in_kit(self) -> bool:
+        """Whether a stretch's 4 Hz health check may be judged in the compiled loop from the
+        link's arrays (``sim.link.health_ok_nb``, the link's ``health_ok`` compiled): the
+        check's finding is then None exactly when the link says True
+        (``Watchdog._quick_health``), and nothing else of the check changes the engine but
+        the kit's health time, which :meth:`end_stretch` takes (:func:`health_quiet_nb`)."""
+        return self._quick_health() is not None
 
     def _live_kit(self, who: str) -> tuple:
         """The kit under way, for the driver's call ``who``; a RuntimeError naming it when no

@@ -98,10 +98,8 @@ class Watchdog:
         ``health()``; else (False or None) ``health()`` is read as always. A wrapper that
         hands on another link's ``health_ok`` (``__getattr__``) is read by ``health()``."""
         link = self.link
-        quick = getattr(link, "health_ok", None)
-        if (quick is not None and not self._down_since
-                and getattr(quick, "__self__", None) is link
-                and not any(map(_is_link_key, self._stale_alerted))):
+        quick = self._quick_health()
+        if quick is not None:
             try:
                 if quick():
                     return None
@@ -125,6 +123,18 @@ class Watchdog:
                     return f"link down: {name}" + (f" ({h.detail})" if h.detail else "")
             else:
                 self._down_since.pop(name, None)
+        return None
+
+    def _quick_health(self):
+        """The link's own ``health_ok`` when the health check may take its True for a
+        finding of None (:meth:`_link_problem`: no device of the link alerted stale nor down,
+        the method the link's own, not a wrapper's), else None."""
+        link = self.link
+        quick = getattr(link, "health_ok", None)
+        if (quick is not None and not self._down_since
+                and getattr(quick, "__self__", None) is link
+                and not any(map(_is_link_key, self._stale_alerted))):
+            return quick
         return None
 
     def _link_error(self, text: str) -> None:
