@@ -100,12 +100,16 @@ def ping_cost(n: int) -> dict[str, float]:
     return out
 
 
-def breakdown(sc, duration: float) -> list[tuple[str, float]]:
+def breakdown(sc, duration: float) -> tuple[list[tuple[str, float]], float]:
+    """The fix loop's parts' shares (:data:`PARTS`) and the Python calls it made per
+    simulated second (the profiled loop's, every function call counted)."""
     pr = cProfile.Profile(time.thread_time)   # this thread's CPU: other processes' load not charged
     pr.enable()
     run_scenario(sc, 3, duration, keep_series=False, fidelity="fix")
     pr.disable()
     st = pstats.Stats(pr).stats
+    loop_key = max((k for k in st if k[0].endswith(("core/clock.py", "sim/stretch.py"))
+                    and k[2] == "run_lockstep"), key=lambda k: st[k][3])
     total = max(v[3] for k, v in st.items()   # (sim.stretch's loop, or core.clock's per tick)
                 if k[0].endswith(("core/clock.py", "sim/stretch.py")) and k[2] == "run_lockstep")
     rows = []
@@ -113,7 +117,25 @@ def breakdown(sc, duration: float) -> list[tuple[str, float]]:
         names = (name,) if isinstance(name, str) else name
         cum = sum(v[3] for k, v in st.items() if k[0].endswith(suffix) and k[2] in names)
         rows.append((label, cum / total))
-    return rows
+    return rows, _calls_under(st, loop_key) / duration
+
+
+def _calls_under(st: dict, key: tuple) -> int:
+    """The calls made inside ``key``'s function (pstats' callers graph walked down from it:
+    each function's calls from callers inside it; a function called from both inside and out
+    counts only its inside calls)."""
+    inside, todo = {key}, [key]
+    callees: dict = {}
+    for k, v in st.items():
+        for caller in v[4]:
+            callees.setdefault(caller, []).append(k)
+    while todo:
+        for k in callees.get(todo.pop(), ()):
+            if k not in inside:
+                inside.add(k)
+                todo.append(k)
+    return sum(sum(c[1] for caller, c in st[k][4].items() if caller in inside)
+               for k in inside if k != key)
 
 
 def main() -> int:
@@ -147,8 +169,10 @@ def main() -> int:
           f"{pc['fix']:.0f} us: {pc['image'] / pc['fix']:.1f}x; at 2 Hz "
           f"{2 * pc['image'] / 1000:.2f} vs {2 * pc['fix'] / 1000:.2f} ms per simulated second")
     print("where the fix-fidelity loop's time goes (cProfile, share of the loop):")
-    for label, share in breakdown(sc, a.duration):
+    rows, calls = breakdown(sc, a.duration)
+    for label, share in rows:
         print(f"  {label:<28} {share * 100:5.1f} %")
+    print(f"  Python calls in the loop: {calls:.0f} a simulated second")
     return 0
 
 

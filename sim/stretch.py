@@ -483,12 +483,15 @@ def _run(engine: Any, link: Any, kits: _Kits, n: int, period: float,
         done = 0          # the stretch's ticks done, their records recs[:done]
         fixes = []        # the fixes taken in it (on_stretch's)
         m0 = -1           # the rows of the tick an event broke, gone on with (-1: none)
+        code = BREAK_HEALTH
         while True:       # (again after each event the kits go on through: _event_work)
             # the link's health kit: the health check compiled where the engine takes the
-            # link's word (asked again after each event's Python; not in a recorded run,
-            # whose tap records the check's tick from the engine's objects)
-            hk = (health_kit() if health_kit is not None and tap is None
-                  and engine.health_in_kit() else NO_HEALTH)
+            # link's word (not in a recorded run, whose tap records the check's tick from the
+            # engine's objects); asked again after a check in Python (its alerts, the link's
+            # counts), not after a quiet fix (no alert, the link's counts untouched)
+            if code == BREAK_HEALTH:
+                hk = (health_kit() if health_kit is not None and tap is None
+                      and engine.health_in_kit() else NO_HEALTH)
             if loop is not None:
                 loop(sk, ek, rows, bound - done, tau, rec, sp, recs[done:], out, taps, m0, hk)
             else:
