@@ -947,7 +947,8 @@ def terminal_speed(force: float, d_lin: float, d_quad: float) -> float:
     return math.copysign(v, force)
 
 
-def evasion_heading(surge_force_N: float, model: "NominalModel", side: int) -> float:
+def evasion_heading(surge_force_N: float, model: "NominalModel", side: int,
+                    current_mps: float = 0.0) -> float:
     """Wall-relative heading (rad) at which full sway carries the vehicle off the wall
     although its surge is pushed ahead by a force ``F`` it cannot cancel.
 
@@ -960,10 +961,19 @@ def evasion_heading(surge_force_N: float, model: "NominalModel", side: int) -> f
     stuck ahead gives u_F = 0.32 m/s against v_max = 0.32 m/s (20 N), 45 + 20 = 65 deg,
     0.15 m/s away; 40 N gives 0.72 m/s, 66 deg + 20 clipped to 80 deg, 0.19 m/s away
     (the 120 deg fan still sees the wall on its port or starboard beams).
+
+    A current setting the vehicle onto the wall at ``c`` = ``current_mps`` (over ground,
+    the terminal speeds being through the water) adds ``c`` to the speed into the wall: away
+    for ``sqrt(u_F^2 + v_max^2) sin(a - atan(u_F / v_max)) > c``, the angle
+    ``atan(u_F / v_max) + asin(c / sqrt(u_F^2 + v_max^2))`` plus the margin (0.2 m/s with
+    10 N stuck: 45 + 26 + 20 deg clipped to 80 deg, 0.06 m/s away). ``c`` 0: the heading as
+    before, to the bit.
     """
     u_f = terminal_speed(max(float(surge_force_N), 0.0), float(model.Dl[0]), float(model.Dq[0]))
     v_max = terminal_speed(float(model.tau_max[1]), float(model.Dl[1]), float(model.Dq[1]))
     a = math.degrees(math.atan2(u_f, v_max)) + EVADE_MARGIN_DEG
+    if current_mps > 0.0:
+        a += math.degrees(math.asin(min(1.0, current_mps / math.hypot(u_f, v_max))))
     lo, hi = EVADE_HEADING_DEG
     return (1.0 if side >= 0 else -1.0) * math.radians(min(hi, max(lo, a)))
 

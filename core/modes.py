@@ -30,7 +30,8 @@ SERVOING   armed with a credible wall: eqs. 7 and 8 on the fused estimate. In ev
            estimate (its innovation or jump) is taken, the estimate restarted on it, with a
            warning, when it puts the wall nearer than the hold-off distance and nearer than
            the estimate by more than ``max_jump_x_m`` (a wrong near fix only moves the
-           vehicle away), or when the estimate
+           vehicle away), or by less when the fix before it agrees (strong, contradicting,
+           within ``max_jump_x_m``: one ghost is not taken), or when the estimate
            rests on one unconfirmed fix (the first since arming, none agreeing with it yet).
 WALL END   the visible wall ends within ``wall_end_lookahead_m`` (1.5 m) in the direction of
            travel (the fixes see past that end for ``wall_end_seen_s``, 0.9 s: 3 fixes in a
@@ -65,7 +66,11 @@ TOO NEAR   the wall may be nearer than ``min_standoff_m`` (1.0 m): the standoff 
            held (``core.control.evasion_control``). It ends when the surge responds again
            (SERVOING, the ladder takes over), or once clear of the wall (estimated x >=
            max(x_d, standoff + 0.2 m) and opening): FAILSAFE, disarmed. Never disarmed
-           nearer: a vehicle left to drift there keeps its momentum into the wall.
+           nearer: a vehicle left to drift there keeps its momentum into the wall; nor
+           where the sea pushes it onto the wall (the distance integrator held a current's
+           force off it before the fault): then it holds off the wall with sway and yaw
+           (the sway fading out over 0.5 m beyond the clear distance), an alarm if the wall
+           nears all the same, until the surge responds again.
 LOST WALL  armed, no accepted fix for ``lost_wall_timeout_s`` (the reason names a last fix the
            gate rejected for disagreeing with the estimate): the last known wall held on
            dead reckoning -- eqs. 7-8 (the wall modes' own law, its integrators running, so
@@ -110,7 +115,8 @@ FAILSAFE   navigation stale (DVL, gyro or depth older than ``nav_stale_timeout_s
            navigation FAILSAFE's rule: on the sonar while it has a fresh fix, else zero thrust.
            A surge thruster that does not respond, once clear of the wall (TOO NEAR
            above), or at once when it pushes the vehicle astern, away from the wall, against
-           a command ahead (beyond the standoff + 0.2 m): the link is disarmed (a thruster
+           a command ahead (beyond the standoff + 0.2 m), neither while the sea pushes the
+           vehicle onto the wall: the link is disarmed (a thruster
            that ignores its command stops only unpowered; disarmed is zero thrust).
            Latched: it is left only by ``arm`` (which re-checks the navigation) or ``disarm``.
            ``stop`` also disarms the link.
@@ -453,7 +459,7 @@ TRANSITIONS: tuple[Transition, ...] = (
                then='disarm_link', settles=True, needs='surge_fault'),
     Transition(WALL, M.TOO_NEAR, 'evasion',
                when="**surge not responding** (`core.actuator_monitor`): for 1 s the 2 s mean of X is 10 N or more astern, the vehicle is pushed ahead 20 N or more beyond what the nominal model's surge row allows (`M_11 du/dt = X - (C nu)_1 - (D nu)_1`, DVL u) and its sonar point closes on the wall at >= 0.05 m/s",
-               does='an "alarm" with the figures; eqs. 7-8 cannot back off, so what still works: yaw to `evasion_heading` (atan of the stuck surge\'s terminal speed over full sway\'s, + 20 deg, within 45-80 deg), full sway off the wall, surge half astern, depth held; the yaw row cancels the crabbing hull\'s Munk moment (`evasion_control`)',
+               does='an "alarm" with the figures; eqs. 7-8 cannot back off, so what still works: yaw to `evasion_heading` (atan of the stuck surge\'s terminal speed over full sway\'s, + 20 deg, within 45-80 deg; a current the distance integrator held 1 N or more against adds asin(c / hypot(u_F, v_max))), full sway off the wall, surge half astern, depth held; the yaw row cancels the crabbing hull\'s Munk moment (`evasion_control`)',
                sketch='surge not responding (1 s: X >= 10 N astern, pushed >= 20 N ahead of the model, closing >= 0.05 m/s): turn 45-80 deg, full sway off the wall, surge half astern', frm_text='any of SERVOING, WALL END, CORNER, TOO NEAR', to_text='TOO NEAR (evasion)',
                guard='surge_not_responding', enter='start_evasion', settles=True,
                needs='surge_fault'),
@@ -468,8 +474,20 @@ TRANSITIONS: tuple[Transition, ...] = (
                sketch='still stuck, x >= max(x_d, 1.2 m), opening >= 0.05 m/s: disarmed', frm_text='TOO NEAR (evasion)',
                guard='evasion_clear_of_wall', enter='latch_surge_failsafe', then='disarm_link',
                settles=True),
+    Transition((M.TOO_NEAR,), M.TOO_NEAR, 'evasion',
+               when='clear of the wall as the row above has it, but the sea pushes the vehicle onto the wall (the distance integrator held 1 N or more off it before the fault: a current): "surge not responding for 25.9 s; clear of the wall at 2.53 m (>= 2.5 m), but the sea pushes it onto the wall (the distance integrator held 3.1 N off it before the fault: a current): not disarmed, holding off the wall with sway and yaw (2.5-3 m)"',
+               does='not disarmed (drifting, the current would set it onto the wall the sonar sees); the evasion goes on, its sway fading from full at the clear distance to none 0.5 m beyond it (the stuck surge and the sea push it back: it holds off the wall within the band) until the surge responds again',
+               sketch='still stuck, clear, but a current pushes onto the wall: not disarmed, holding off with sway and yaw', frm_text='TOO NEAR (evasion)', to_text='TOO NEAR (evasion, holding off)',
+               guard='evasion_holds_clear', enter='hold_clear', level='alarm', alert_text='{reason}',
+               settles=True),
+    Transition((M.TOO_NEAR,), None, 'evasion',
+               when='holding off the wall (the row above), the estimate nearer than the clear distance by more than 0.5 m: "the wall nears while holding off it without surge: 1.95 m (held 2.5-3 m), full sway and yaw do not hold it off: the operator may need to take over"',
+               does='an "alarm", once a hold; the evasion goes on with full sway',
+               frm_text='TOO NEAR (evasion, holding off)', to_text='(alarm)',
+               guard='evasion_hold_nearing', enter='note_hold_nearing', level='alarm',
+               alert_text='{reason}'),
     Transition((M.IDENT,), M.SEARCHING, 'ident',
-               when='an accepted fix or the estimate with the wall nearer than `min_standoff_m` + `IDENT_CLEARANCE_M` (0.5 m): "wall 1.3 m away: identification stopped"',
+               when='an accepted fix, a strong fix the gate rejected for contradicting the estimate, or the estimate with the wall nearer than `min_standoff_m` + `IDENT_CLEARANCE_M` (0.5 m): "wall 1.3 m away: identification stopped"',
                does='station keeping; STOP, disarm, a stale navigation or a link down act as in every mode',
                sketch='wall nearer than 1.5 m', guard='ident_wall_near', settles=True),
     Transition((M.IDENT,), M.SEARCHING, 'ident',

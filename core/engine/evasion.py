@@ -5,11 +5,12 @@ ladder's evasion stage (core.modes.TRANSITIONS).
 from __future__ import annotations
 
 import math
+from dataclasses import replace as _replace
 
 import numpy as np
 
 from core.actuator_monitor import EVENTS, surge_step_sonar
-from core.control import evasion_control, evasion_heading, saturate
+from core.control import evasion_control, evasion_heading, saturate, terminal_speed
 from core.fossen import wrap
 from core.fusion import Estimate, distance_rate
 from core.engine.config import DVL_FRESH_S, EVADE_SIDE_DEG, TOO_NEAR_HYSTERESIS_M
@@ -24,6 +25,12 @@ _NO_NU = (math.nan,) * 6
 #: a fix captured within this of the tick, s, is the sonar's word on a surge fault's cut
 #: (:func:`sonar_disagrees`)
 SONAR_AGREES_S = 1.0
+#: the force onto the wall, N, from which the sea is taken to push the vehicle there
+#: (:func:`sea_pushes`): a surge FAILSAFE does not cut the thrust then
+SEA_PUSH_N = 1.0
+#: a holding evasion's sway fades from full at the clear distance to none this far beyond
+#: it, m (:meth:`Evasion._evade_control`)
+EVADE_HOLD_BAND_M = 0.5
 
 
 def sonar_disagrees(e, s: Situation) -> str | None:
@@ -43,6 +50,51 @@ def sonar_disagrees(e, s: Situation) -> str | None:
     return (f"the sonar disagrees: a fix at {fix.x:.2f} m ({fix.inliers} inliers) rejected "
             f"against the estimate's {s.est.x:.2f} m ({fix.reason}): the DVL's velocity or "
             f"the estimate is wrong, not disarmed")
+
+
+def sea_pushes(e) -> str | None:
+    """Why the sea would set the vehicle onto the wall once its thrust is cut (a surge
+    FAILSAFE's disarm leaves it to drift), or None when nothing says so: the force the wall
+    modes' distance integrator held off the wall (``WallFollower.integral_force``, into the
+    wall, N), a steady current's push learnt on the fixes before the fault (the evasion's law
+    leaves the integrators frozen), at least :data:`SEA_PUSH_N` away from the wall. (The surge
+    monitor's residual and the station observer's estimate cannot tell the sea from the
+    stuck thruster's own force while it is powered: the integrator learnt it before.)"""
+    held = -float(e.follower.integral_force[0])
+    if not held >= SEA_PUSH_N:
+        return None
+    return (f"the sea pushes it onto the wall (the distance integrator held {held:.1f} N off "
+            f"it before the fault: a current)")
+
+
+def sea_current_mps(e) -> float:
+    """The speed at which the sea sets the vehicle onto the wall, m/s, when it pushes it there
+    (:func:`sea_pushes`): the current whose drag on the hull is the force the distance
+    integrator held (:func:`core.control.terminal_speed` of the surge row's damping); else 0
+    (the evasion's heading then as without a current)."""
+    if sea_pushes(e) is None:
+        return 0.0
+    m = e.model
+    return terminal_speed(-float(e.follower.integral_force[0]), float(m.Dl[0]), float(m.Dq[0]))
+
+
+def _clear_distance(e) -> float:
+    """The distance beyond which an evasion is clear of the wall, m: max(x_d, standoff +
+    0.2 m)."""
+    return max(e.follower.setpoint.x_d, e.config.min_standoff_m + TOO_NEAR_HYSTERESIS_M)
+
+
+def _evasion_clear(e, s: Situation) -> float | None:
+    """An evasion under way clear of the wall (the estimate's x >= :func:`_clear_distance`),
+    opening and the sonar not disagreeing: the clear distance, m; else None."""
+    if e.mode_state.evasion is None:
+        return None
+    m, x = e.surge_monitor, s.est.x
+    clear = _clear_distance(e)
+    if (math.isfinite(x) and x >= clear and m.closing_mps <= -m.config.closing_min_mps
+            and sonar_disagrees(e, s) is None):
+        return clear
+    return None
 
 
 class Evasion:
@@ -100,6 +152,8 @@ class Evasion:
         psi = est.psi if math.isfinite(est.psi) else ev.psi_e
         nu = np.array([_finite(est.u), _finite(est.v), _finite(est.w), 0.0, 0.0, _finite(est.r)])
         xyn = evasion_control(psi, nu, ev.psi_e, self.model)
+        if ev.holding:   # holding off the wall: the sway fades out beyond the clear distance
+            xyn[1] *= self._hold_sway_fraction(est.x)
         tau_raw = self.tau_raw.copy()
         tau_raw[[0, 1, 3]] = xyn[[0, 1, 3]]
         tau, sat = saturate(tau_raw, self.model.tau_max)
@@ -110,6 +164,16 @@ class Evasion:
                        "e_psi_deg": math.degrees(wrap(psi - sp.psi_d)), "e_z": self.errors["e_z"],
                        "e_ydot": None}
         return tau
+
+    def _hold_sway_fraction(self, x: float) -> float:
+        """A holding evasion's share of full sway at the wall's distance ``x``: 1 up to the
+        clear distance, falling linearly to 0 at :data:`EVADE_HOLD_BAND_M` beyond it (the
+        stuck surge and the sea push it back: it settles within the band); 1 without a
+        distance."""
+        if not math.isfinite(x):
+            return 1.0
+        return min(1.0, max(0.0, (_clear_distance(self) + EVADE_HOLD_BAND_M - x)
+                            / EVADE_HOLD_BAND_M))
 
 # -- 4. the evasion stage's guards and actions (core.modes.TRANSITIONS, stage "evasion") -----
 
@@ -166,6 +230,10 @@ def surge_pushed_astern(e, s: Situation) -> str | None:
         return None
     m = e.surge_monitor
     why = sonar_disagrees(e, s)
+    if why is None and s.est.x >= e.config.min_standoff_m + TOO_NEAR_HYSTERESIS_M:
+        push = sea_pushes(e)   # (the cut's row then leaves it armed: say why)
+        if push is not None:
+            why = f"{push}: not disarmed"
     return (f"surge not responding at {s.est.x:.2f} m from the wall: {m.summary()} "
             f"for {m.config.detect_s:g} s; about {m.command_N + m.residual_N:+.0f} N astern"
             + (f"; {why}" if why is not None else ""))
@@ -180,8 +248,8 @@ def surge_pushed_astern_clear_of_wall(e, s: Situation) -> str | None:
     x, cfg, m = s.est.x, e.config, e.surge_monitor
     clear = cfg.min_standoff_m + TOO_NEAR_HYSTERESIS_M
     if not (_pushed_astern(e, s) and math.isfinite(x) and x >= clear) \
-            or sonar_disagrees(e, s) is not None:   # (then the alarm's row says so)
-        return None
+            or sonar_disagrees(e, s) is not None or sea_pushes(e) is not None:
+        return None   # (then the alarm's row says so)
     return (f"surge not responding (pushed astern against X {m.command_N:+.0f} N); opening at "
             f"{-m.closing_mps:.2f} m/s at {x:.2f} m from the wall: disarmed")
 
@@ -200,7 +268,7 @@ def surge_not_responding(e, s: Situation) -> str | None:
         side = 1 if psi > 0 else -1
     else:
         side = e._travel() or 1
-    psi_e = evasion_heading(force, e.model, side)
+    psi_e = evasion_heading(force, e.model, side, sea_current_mps(e))
     s.found["evasion"] = EvasionState(since=s.t, psi_e=psi_e, force_N=force)
     return (f"surge not responding ({force:+.0f} N ahead against X {m.command_N:+.0f} N): "
             f"yawing to {math.degrees(psi_e):+.0f} deg, full sway off the wall")
@@ -232,19 +300,62 @@ def end_evasion(e, s: Situation | None) -> None:
 
 @guard
 def evasion_clear_of_wall(e, s: Situation) -> str | None:
-    """Still not responding, clear of the wall (x >= max(x_d, standoff + 0.2 m)) and moving
-    away: cut the thrusters (a stuck one stops only unpowered); never earlier, where a
-    vehicle left to drift would reach the wall."""
-    ev = e.mode_state.evasion
-    if ev is None:
+    """Still not responding, clear of the wall (x >= max(x_d, standoff + 0.2 m)), moving
+    away and nothing pushing it back (:func:`sea_pushes`): cut the thrusters (a stuck one
+    stops only unpowered); never earlier, where a vehicle left to drift would reach the
+    wall, nor where the sea would carry it there (:func:`evasion_holds_clear`)."""
+    clear = _evasion_clear(e, s)
+    if clear is None or sea_pushes(e) is not None:
         return None
-    m, cfg, x = e.surge_monitor, e.config, s.est.x
-    clear = max(e.follower.setpoint.x_d, cfg.min_standoff_m + TOO_NEAR_HYSTERESIS_M)
-    if (math.isfinite(x) and x >= clear and m.closing_mps <= -m.config.closing_min_mps
-            and sonar_disagrees(e, s) is None):
-        return (f"surge not responding for {s.t - ev.since:.1f} s; clear of the wall at {x:.2f} m "
-                f"(>= {clear:g} m), opening at {-m.closing_mps:.2f} m/s: disarmed")
-    return None
+    ev, m = e.mode_state.evasion, e.surge_monitor
+    return (f"surge not responding for {s.t - ev.since:.1f} s; clear of the wall at "
+            f"{s.est.x:.2f} m (>= {clear:g} m), opening at {-m.closing_mps:.2f} m/s: disarmed")
+
+
+@guard
+def evasion_holds_clear(e, s: Situation) -> str | None:
+    """Clear of the wall as :func:`evasion_clear_of_wall` has it, but the sea pushes the
+    vehicle onto the wall (:func:`sea_pushes`): not disarmed (it would drift back onto the
+    wall the sonar sees); the evasion holds off the wall with the thrusters that answer,
+    sway and yaw (:func:`hold_clear`), until the surge responds again."""
+    ev = e.mode_state.evasion
+    if ev is None or ev.holding:
+        return None
+    clear = _evasion_clear(e, s)
+    push = sea_pushes(e) if clear is not None else None
+    if push is None:
+        return None
+    return (f"surge not responding for {s.t - ev.since:.1f} s; clear of the wall at "
+            f"{s.est.x:.2f} m (>= {clear:g} m), but {push}: not disarmed, holding off the "
+            f"wall with sway and yaw ({clear:g}-{clear + EVADE_HOLD_BAND_M:g} m)")
+
+
+@action
+def hold_clear(e, s: Situation | None) -> None:
+    """The evasion holds off the wall: its sway in proportion to the distance
+    (:meth:`Evasion._hold_sway_fraction`)."""
+    e.mode_state.evasion = _replace(e.mode_state.evasion, holding=True)
+
+
+@guard
+def evasion_hold_nearing(e, s: Situation) -> str | None:
+    """A holding evasion that the sea and the stuck surge push back nearer than the clear
+    distance by more than :data:`EVADE_HOLD_BAND_M` (full sway does not hold it off): the
+    operator's alarm, once a hold."""
+    ev = e.mode_state.evasion
+    if ev is None or not ev.holding or ev.near_alarm:
+        return None
+    x, clear = s.est.x, _clear_distance(e)
+    if not x < clear - EVADE_HOLD_BAND_M:
+        return None
+    return (f"the wall nears while holding off it without surge: {x:.2f} m (held "
+            f"{clear:g}-{clear + EVADE_HOLD_BAND_M:g} m), full sway and yaw do not hold it off: "
+            f"the operator may need to take over")
+
+
+@action
+def note_hold_nearing(e, s: Situation | None) -> None:
+    e.mode_state.evasion = _replace(e.mode_state.evasion, near_alarm=True)
 
 
 @action

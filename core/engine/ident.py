@@ -12,6 +12,7 @@ from core.fusion import Estimate
 from core.manoeuvre import ident_step, ident_thrust, parse_ident
 from core.modes import CORNER, DISARMED, FAILSAFE, IDENT, TOO_NEAR
 from core.engine.config import IDENT_CLEARANCE_M
+from core.engine.ladder import contradicts
 from core.engine.machine import IdentEnd, IdentRun, Situation, action, guard
 from core.engine.telemetry import _f
 
@@ -20,12 +21,15 @@ class Ident:
     """The identification manoeuvre (a part of :class:`core.engine.Engine`)."""
 
     def _ident_wall(self, est: Estimate | None, since: float) -> float | None:
-        """The wall's distance, m, when an accepted fix captured at ``since`` or later, or
-        the (valid) estimate, puts it nearer than ``min_standoff_m`` + ``IDENT_CLEARANCE_M``;
-        else None."""
+        """The wall's distance, m, when a fix captured at ``since`` or later, accepted or a
+        strong one the gate rejected for contradicting the estimate (``ladder.contradicts``:
+        the sonar sees a wall the estimate does not, as when the DVL misreads the script's
+        surge), or the (valid) estimate, puts it nearer than ``min_standoff_m`` +
+        ``IDENT_CLEARANCE_M``; else None."""
         near = math.inf
         fix = self.last_fix
-        if fix is not None and fix.accepted and fix.t >= since and math.isfinite(fix.x):
+        if (fix is not None and fix.t >= since and math.isfinite(fix.x)
+                and (fix.accepted or contradicts(self, fix))):
             near = fix.x
         if est is not None and est.valid and math.isfinite(est.x):
             near = min(near, float(est.x))
@@ -109,7 +113,8 @@ def in_ident(e, s: Situation) -> str | None:
 
 @guard
 def ident_wall_near(e, s: Situation) -> str | None:
-    """An accepted fix since the start, or the estimate, puts the wall within the clearance."""
+    """An accepted fix since the start, a strong one contradicting the estimate, or the
+    estimate, puts the wall within the clearance."""
     near = e._ident_wall(s.est, e.mode_state.ident.t0)
     return f"wall {near:.1f} m away: identification stopped" if near is not None else None
 

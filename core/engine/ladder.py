@@ -423,6 +423,13 @@ class ModeLadder:
           nearer than the estimate by more than the detector's ``max_jump_x_m`` (a
           disagreement no noise explains): an estimate that puts the wall too far drives the
           vehicle into it, a wrong near fix only away from it; or
+        - puts the wall nearer than the distance held and nearer than the estimate by less
+          than that (beyond the gate all the same: it was rejected for it), confirmed by the
+          fix before it (:meth:`_near_fix_confirmed`: also strong, contradicting and within
+          ``max_jump_x_m`` of it, captured within ``lost_wall_timeout_s``). Without this the
+          gap between the gate and ``max_jump_x_m`` locks the sonar out while the estimate
+          drifts towards the wall (a DVL reading zero); a single ghost is not taken, and two
+          that agree move the estimate by less than ``max_jump_x_m``, away from the wall; or
         - contradicts an estimate resting on one unconfirmed fix: the last fix the gate
           accepted had nothing to be compared with (the first since arming: its ``nis``
           NaN) and none has agreed with it since. One frame (a multipath ghost) does not
@@ -442,12 +449,30 @@ class ModeLadder:
         elif last is not None and last.nis != last.nis:
             why = (f"{fix.inliers} inliers at {fix.x:.2f} m against an estimate resting on one "
                    f"unconfirmed fix ({last.inliers} inliers at {last.x:.2f} m, {last.t:.2f} s)")
+        elif est is not None and fix.x < min(est.x, self._hold_off_m(est)) and (
+                self._near_fix_confirmed(fix)):
+            prev = self.last_fix
+            why = (f"{fix.inliers} inliers put the wall {fix.x:.2f} m away, nearer than the "
+                   f"estimate's {est.x:.2f} m and the {self._hold_off_m(est):.2f} m held, "
+                   f"confirmed by the fix before ({prev.inliers} inliers at {prev.x:.2f} m, "
+                   f"{prev.t:.2f} s): near the wall the sonar outranks the estimate")
         else:
             return fix
         self._alert("warning", f"fix at {fix.t:.2f} s taken against the estimate: {why} "
                                f"(the gate: {fix.reason})")
         return _replace(fix, accepted=True,
                         reason=f"taken against the estimate: {why} (the gate: {fix.reason})")
+
+    def _near_fix_confirmed(self, fix) -> bool:
+        """The fix before ``fix`` (``last_fix``: the one the engine took last) also strong and
+        contradicting the estimate (:func:`contradicts`), within the detector's
+        ``max_jump_x_m`` of ``fix`` and captured before it by no more than
+        ``lost_wall_timeout_s``: two fixes in a row that agree on a wall the estimate does
+        not see."""
+        prev = self.last_fix
+        return (prev is not None and contradicts(self, prev)
+                and abs(prev.x - fix.x) <= self.detector.config.max_jump_x_m
+                and 0.0 < fix.t - prev.t <= self.config.lost_wall_timeout_s)
 
     def _near_wall(self, est: Estimate) -> tuple[float, float]:
         """(x, x - 2 sigma_x): the estimate's distance and the standoff rule's (the distance

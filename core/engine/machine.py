@@ -92,11 +92,19 @@ class EvasionState:
         The heading it yaws to, rad (:func:`core.control.evasion_heading`).
     force_N : float
         The surge force found at detection (thrust and sea), N.
+    holding : bool
+        Clear of the wall, not disarmed because the sea pushes the vehicle onto it
+        (core.engine.evasion ``evasion_holds_clear``): the evasion holds off the wall with
+        sway in proportion to the distance instead of full sway.
+    near_alarm : bool
+        Holding, the operator alarmed that the wall nears (``evasion_hold_nearing``).
     """
 
     since: float
     psi_e: float
     force_N: float
+    holding: bool = False
+    near_alarm: bool = False
 
 
 @dataclass(frozen=True, slots=True)
