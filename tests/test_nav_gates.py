@@ -184,7 +184,10 @@ def test_dvl_spike_that_fools_the_surge_monitor_is_overruled_by_the_sonar_near_t
     assert FAILSAFE not in {m for m, _ in ticks}
     assert not [a for a in eng.alerts if a["level"] == "alarm"]
     taken = [a["text"] for a in eng.alerts if "the sonar outranks the estimate" in a["text"]]
-    assert len(taken) == 1 and taken[0].startswith("fix at 10.50 s taken against the estimate: 256 inliers")
+    assert taken and taken[0].startswith("fix at 10.50 s taken against the estimate: 256 inliers")
+    # (the spike's last samples move the estimate off again by less than max_jump_x_m: the
+    # next strong near fixes beyond the gate are taken once the fix before agrees, session 16)
+    assert all("confirmed by the fix before" in a for a in taken[1:]), taken
 
 
 # -- the depth gate -------------------------------------------------------------------------
