@@ -141,6 +141,7 @@ class Engine(ModeLadder, ControlLaws, Perception, LostWall, Evasion, Ident, Watc
         self.last_fix: WallFix | None = None
         self.frame_fix: WallFix | None = None   # the last frame's fix as judged (before a turn)
         self._frame: tuple[int, SonarFrame, WallFix] | None = None
+        self._detector_change: tuple[float, str] | None = None   # (core.engine.commands)
         self.frame_id = 0
         self.fixes_accepted = 0
         self.fixes_rejected = 0

@@ -12,7 +12,7 @@ import numpy as np
 from core.control import check_standoff
 from core.validate import ParameterError
 from core.jsonable import jsonable
-from core.modes import ARM_FROM, DISARMED, FAILSAFE, IDENT, SEARCHING
+from core.modes import ARM_FROM, DISARMED, FAILSAFE, IDENT, SEARCHING, WALL_MODES
 from core.engine.defaults_file import defaults_toml
 from core.engine.config import DETECTOR_KEYS, GAIN_KEYS, SETPOINT_KEYS
 
@@ -25,8 +25,18 @@ COMMANDS = {op: f"_cmd_{op}" for op in ("set", "arm", "disarm", "stop", "revert"
                                         "save_defaults", "step", "ident", "ident_stop")}
 
 
+def _settings(det, keys) -> str:
+    """``"threshold 0, min_inliers 30"``: the settings ``keys`` of the detector config ``det``."""
+    return ", ".join(f"{k} {v:g}" if isinstance(v := getattr(det, k), float) else f"{k} {v}" for k in keys)
+
+
 class Commands:
     """Operator commands (a part of :class:`core.engine.Engine`)."""
+
+    # ``_detector_change`` (set in the engine's __init__): the last change of the detector's
+    # settings, ``(t, "threshold 0, ...")`` (None: none since the start); LOST WALL's reason
+    # names it when no fix was accepted since (:meth:`detector_change_note`); engine state
+    # (core.engine.state)
 
     def command(self, cmd: dict) -> dict:
         """Apply one operator command; returns an ack stating what was applied.
@@ -141,6 +151,8 @@ class Commands:
         """``revert``: setpoint, gains and detector back to the defaults."""
         sp, g, det = self._defaults
         self.follower.setpoint, self.follower.gains = sp, g
+        if det != self.detector.config:
+            self._detector_change = (self.t, "the detector's defaults restored (revert)")
         self.detector.update(**det.as_dict())
         return {"ok": True, "op": "revert", "applied": self._params_dict()}
 
@@ -196,9 +208,15 @@ class Commands:
         if det is not None and det.min_range_m > self.config.min_standoff_m:
             raise ParameterError(f"min_range_m: {det.min_range_m:g} m is beyond the minimum "
                                  f"standoff {self.config.min_standoff_m:g} m")
+        if det is not None and det != self.detector.config:
+            blinds = self._detector_blinds(det, det_changes)
+            if blinds:
+                raise ParameterError(blinds)
         # all validated: apply
         self.follower.setpoint, self.follower.gains = sp, g
         if det is not None:
+            if det != self.detector.config:
+                self._detector_change = (self.t, _settings(det, det_changes))
             self.detector.update(**det_changes)
         applied = {}
         for key in values:
@@ -209,6 +227,57 @@ class Commands:
             else:
                 applied[key] = getattr(self.detector.config, key)
         return applied
+
+    def _detector_blinds(self, det, det_changes: dict) -> str | None:
+        """While a wall is followed (a wall mode, :data:`core.modes.WALL_MODES`): the new
+        detector settings ``det`` tried on what the sonar last showed, and why they are refused
+        if the wall's fix disappears with them (None: kept). Tried in a throwaway detector
+        (``det``'s own generators, no gate history: the engine's detector is untouched):
+
+        - the latest imaging frame (``Engine.latest_frame``, mount-corrected), when its fix was
+          accepted and it is no older than ``lost_wall_timeout_s``: detected again with ``det``;
+        - else the last accepted fix's own figures (its points, inliers and inlier ratio:
+          a detection without an image, a scanning sonar's sweep) judged by ``det``'s gates.
+
+        No such evidence (none recent, or not following a wall): kept, and LOST WALL's reason
+        will name the change (:meth:`detector_change_note`)."""
+        if self.mode not in WALL_MODES:
+            return None
+        from core.detect import WallDetector
+        from core.detect.gating import FixGate
+        horizon = self.config.lost_wall_timeout_s
+        frame = self._frame
+        what = _settings(det, det_changes)
+        if frame is not None and frame[2].accepted and self.t - frame[1].t <= horizon:
+            old = frame[2]
+            try:
+                trial = WallDetector(det, compare_fits=False).detect(frame[1])
+            except Exception as exc:  # noqa: BLE001 - a setting the frame cannot take
+                reason = f"{type(exc).__name__}: {exc}"
+            else:
+                reason = trial.reason if not trial.accepted else None
+            seen = f"the latest frame at {frame[1].t:.2f} s"
+        else:
+            old = self.detector.last_accepted
+            if old is None or not self.t - old.t <= horizon:
+                return None
+            N = max(len(old.points), old.inliers)
+            reason = FixGate().judge(det, N, old.inliers, old.inlier_ratio, old.x, old.psi, None)
+            reason = None if reason == "ok" else reason
+            seen = f"the last accepted fix at {old.t:.2f} s"
+        if reason is None:
+            return None
+        return (f"{what}: refused while {self.mode}: with it the wall of {seen} ({old.inliers} inliers "
+                f"at {old.x:.2f} m) is lost: {reason}; nothing changed")
+
+    def detector_change_note(self, fix_age: float) -> str:
+        """``"; the detector's settings changed at T s (...) since the last accepted fix"``
+        when they were changed after the last accepted fix (``fix_age`` s before now) was
+        captured, else "": what LOST WALL's reason adds (core.engine.ladder, wall_lost)."""
+        ch = self._detector_change
+        if ch is None or not ch[0] >= self.t - fix_age:
+            return ""
+        return f"; the detector's settings were changed at {ch[0]:.1f} s ({ch[1]}) since the last accepted fix"
 
     def _params_dict(self) -> dict:
         return {"setpoint": self.follower.setpoint.as_dict(), "gains": self.follower.gains.as_dict(),

@@ -578,8 +578,9 @@ def wall_lost(e, s: Situation) -> str | None:
     fix = e.last_fix
     if fix is not None and contradicts(e, fix):   # the sonar sees a wall: the estimate is wrong
         return (f"no accepted fix for {age:.1f} s: the estimate disagrees with the sonar (the "
-                f"last fix, {fix.inliers} inliers at {fix.x:.2f} m, rejected: {fix.reason})")
-    return f"no accepted fix for {age:.1f} s"
+                f"last fix, {fix.inliers} inliers at {fix.x:.2f} m, rejected: {fix.reason})"
+                + e.detector_change_note(age))
+    return f"no accepted fix for {age:.1f} s" + e.detector_change_note(age)
 
 
 @quiet("wall_lost")

@@ -62,6 +62,8 @@ ENGINE_STATE = (
     "beam_updater", "beam_returns", "sweeps", "_gated_run",
     # counters, the alerts list, the revert target (save_defaults changes it)
     "frame_id", "fixes_accepted", "fixes_rejected", "sonar_beams", "alerts", "_defaults",
+    # the detector's last settings change (LOST WALL's reason names one made since the last fix)
+    "_detector_change",
 )
 
 #: the engine's parts with state of their own (``state()`` / ``restore()``), by attribute path
@@ -392,7 +394,7 @@ def snapshot(engine: Any) -> EngineState:
 
 #: state added since version 3's first recordings, by part: what a recording without it
 #: restores (a state of its time: a false corner's confirmation and revert, session 15)
-ADDED_SINCE = {"engine": {"_corner_run": None, "_pre_turn": None},
+ADDED_SINCE = {"engine": {"_corner_run": None, "_pre_turn": None, "_detector_change": None},
                "detector._gate": {"_gated": []}}
 
 
