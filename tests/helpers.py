@@ -103,3 +103,33 @@ def armed_in_a_current(engine_cls, name: str, speed_mps: float = 0.1, direction_
     eng = engine_cls(link, cfg, recorder=log)
     assert eng.command({"op": "arm"})["ok"]
     return link, eng, log
+
+
+def fly_armed(sim, link, cfg, duration_s: float, actions: tuple = ()) -> dict:
+    """A flight per tick in lockstep (the ladder's calm off) of the engine on ``link``, armed at
+    0 s; ``actions`` ``(t, fn)``: ``fn(engine)`` after the tick at ``t`` (a command), its results
+    in ``"acted"``. Returns the engine, its mode log (:func:`mode_log`: ``modes``, ``alerts``),
+    the sonar head's closest approach to the wall and the hull's contacts (the simulator's truth)."""
+    import math
+
+    from core.clock import run_lockstep
+    from core.engine import Engine
+    from sim.truth import sonar_xy
+
+    log = mode_log()
+    eng = Engine(link, cfg, recorder=log)
+    eng.calm_ticks = False
+    assert eng.command({"op": "arm"})["ok"]
+    closest = [math.inf]
+
+    def on_tick(e):
+        closest[0] = min(closest[0], sim.world.clearance(sonar_xy(sim.eta)))
+
+    acted, t0 = [], 0.0
+    for t, fn in actions:
+        run_lockstep(eng, link, t - t0, on_tick)
+        acted.append(fn(eng))
+        t0 = t
+    run_lockstep(eng, link, duration_s - t0, on_tick)
+    return {"engine": eng, "modes": log.modes, "alerts": log.alerts, "acted": acted,
+            "closest_m": closest[0], "contacts": len(sim.contacts)}

@@ -14,17 +14,12 @@ stretch), scored on the simulator's true state.
 """
 from __future__ import annotations
 
-import math
-
 import pytest
 
-from core.clock import run_lockstep
-from core.engine import Engine
 from core.messages import SonarDetection
 from sim.scenario import PAPER_CALM, build, parse_scenario
-from sim.truth import sonar_xy
 
-from helpers import SilencedAfter, mode_log
+from helpers import SilencedAfter, fly_armed
 
 
 def _fly(fidelity: str, duration_s: float, commands: tuple, silence_sonar_s: float | None = None) -> dict:
@@ -33,24 +28,17 @@ def _fly(fidelity: str, duration_s: float, commands: tuple, silence_sonar_s: flo
     sim, link, cfg = build(parse_scenario(text, "detector-blind", "test"), 1, fidelity)
     if silence_sonar_s is not None:
         link = SilencedAfter(link, SonarDetection, silence_sonar_s)
-    log = mode_log()
-    eng = Engine(link, cfg, recorder=log)
-    eng.calm_ticks = False
-    assert eng.command({"op": "arm"})["ok"]
-    closest = [math.inf]
 
-    def on_tick(e):
-        closest[0] = min(closest[0], sim.world.clearance(sonar_xy(sim.eta)))
+    def command(cmd):
+        def act(eng):
+            before = eng.detector.config
+            return eng.mode, eng.command(cmd), before == eng.detector.config
+        return act
 
-    acks, t0 = [], 0.0
-    for t, cmd in commands:
-        run_lockstep(eng, link, t - t0, on_tick)
-        before = eng.detector.config
-        acks.append((eng.mode, eng.command(cmd), before == eng.detector.config))
-        t0 = t
-    run_lockstep(eng, link, duration_s - t0, on_tick)
-    return {"acks": acks, "modes": log.modes, "mode": eng.mode, "contacts": len(sim.contacts),
-            "closest_m": closest[0], "accepted": eng.fixes_accepted, "detector": eng.detector.config}
+    r = fly_armed(sim, link, cfg, duration_s, tuple((t, command(cmd)) for t, cmd in commands))
+    eng = r["engine"]
+    return {"acks": r["acted"], "modes": r["modes"], "mode": eng.mode, "contacts": r["contacts"],
+            "closest_m": r["closest_m"], "detector": eng.detector.config}
 
 
 def _set(key, value) -> dict:

@@ -24,7 +24,6 @@ from __future__ import annotations
 import dataclasses
 import math
 
-import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
@@ -33,7 +32,7 @@ from core import limits as L
 from core.limits import OutOfBounds
 from core.messages import DeviceRefusal, DvlSample
 from core.protocols import waterlinked as W
-from helpers import mode_log
+from helpers import fly_armed
 
 QUALITY = settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
@@ -203,27 +202,14 @@ duration_s = 8.0
 
 
 def _fly(current_mps: float, duration_s: float = 110.0, u_poor: float = -0.25) -> dict:
-    from core.clock import run_lockstep
-    from core.engine import Engine
     from sim.scenario import PAPER_CALM, build, parse_scenario
-    from sim.truth import sonar_xy
 
     text = PAPER_CALM.replace("duration_s = 120.0", f"duration_s = {duration_s!r}")
     text += f"\n[current]\nspeed_mps = {current_mps!r}\ndirection_deg = 0.0\n" + BLACKOUT
     sim, link, cfg = build(parse_scenario(text, "wl-quality", "test"), 1, "fix")
     wl = ThroughTheCodec(link, 40.0, 40.0, 0.2, u_poor)
-    log = mode_log()
-    eng = Engine(wl, cfg, recorder=log)
-    eng.calm_ticks = False
-    assert eng.command({"op": "arm"})["ok"]
-    closest = [math.inf]
-
-    def on_tick(e):
-        closest[0] = min(closest[0], sim.world.clearance(sonar_xy(sim.eta)))
-
-    run_lockstep(eng, wl, duration_s, on_tick)
-    return {"contacts": len(sim.contacts), "closest_m": closest[0], "refused": wl.refused, "poor": wl.poor,
-            "alerts": log.alerts, "modes": log.modes}
+    r = fly_armed(sim, wl, cfg, duration_s)
+    return {**r, "refused": wl.refused, "poor": wl.poor}
 
 
 @pytest.mark.parametrize("current_mps", [0.1])
