@@ -323,7 +323,13 @@ _DEPTH_T = 46
 #: plus the noise allowance of one sample (m/s); infinite (no gate) unless set
 (_DVL_VMAX_U, _DVL_VMAX_V, _DVL_VMAX_W, _DVL_AMAX_U, _DVL_AMAX_V, _DVL_AMAX_W,
  _DVL_DV_NOISE) = range(47, 54)
-_N_STATE = 54
+#: the sonar's word on the DVL (:meth:`WallEstimator._judge_dvl_by_fix`): the run of fixes
+#: that contradicted the dead-reckoned distance (signed: + the estimate farther than the
+#: sonar), the capture time of the fix that ended the run (0: none; from then every DVL
+#: sample is refused, :func:`dvl_plausible`, until the estimator's reset) and the run's
+#: distance-rate error then (m/s)
+_DVL_AGAINST_RUN, _DVL_AGAINST_T, _DVL_AGAINST_RATE = range(54, 57)
+_N_STATE = 57
 #: the history's ring, a row a tick: its time, inputs (v1, r, phi, theta) and state (x, psi
 #: unwrapped, xdot), oldest at ``_HEAD``, ``_N`` rows
 _RT, _RV1X, _RV1Y, _RV1Z, _RR, _RPHI, _RTHETA, _RXX, _RPSI, _RXDOT = range(10)
@@ -376,6 +382,21 @@ def dead_reckoning_inputs(t: float, st: np.ndarray) -> tuple:
     else:
         phi, theta = 0.0, 0.0
     return (u - st[_LY] * r, v + st[_LX] * r, w, r, phi, theta, u, v, w, code, num)
+
+
+@njit(cache=True)
+def dr_sigma_v(st: np.ndarray) -> float:
+    """The dead reckoning's velocity noise figure, m/s: ``dr_sigma_v_mps`` (``_SIGMA_V``), or
+    the distance-rate error the sonar's fixes measured against the DVL when that is larger
+    (the DVL contradicted and refused: :meth:`WallEstimator._judge_dvl_by_fix`; 0 until
+    then): the estimate's variance grows as fast as its rate was found wrong, so that the
+    gate takes the sonar's next fixes instead of a prediction the DVL made, and the standoff
+    rule's 2 sigma widens (a healthy run: ``_SIGMA_V`` itself, the same float)."""
+    s, e = st[_SIGMA_V], abs(st[_DVL_AGAINST_RATE])
+    return e if e > s else s
+
+
+_dr_sigma_v = dr_sigma_v.py_func
 
 
 @njit(cache=True)
@@ -480,7 +501,7 @@ def propagate_state(t: float, st: np.ndarray, ring: np.ndarray) -> int:
         else:
             psi_w = psi
     if has_x:
-        var_x, var_psi = dead_reckoning_variance((st[_FIX_VX], st[_FIX_VPSI]), st[_SIGMA_V],
+        var_x, var_psi = dead_reckoning_variance((st[_FIX_VX], st[_FIX_VPSI]), dr_sigma_v(st),
                                                  st[_SIGMA_R], age if age > 0.0 else 0.0,
                                                  st[_POWER])   # variance_at(t)
     else:
@@ -594,7 +615,7 @@ def prediction_state(t: float, st: np.ndarray, ring: np.ndarray) -> tuple:
     fix's capture, ``max(0, a)``, NaN taken as 0), in one call: (x, psi, P_x, P_psi)."""
     x, psi = predicted_state(t, st, ring)
     a = t - st[_FIX_T]
-    var_x, var_psi = dead_reckoning_variance((st[_FIX_VX], st[_FIX_VPSI]), st[_SIGMA_V],
+    var_x, var_psi = dead_reckoning_variance((st[_FIX_VX], st[_FIX_VPSI]), dr_sigma_v(st),
                                              st[_SIGMA_R], a if a > 0.0 else 0.0, st[_POWER])
     return x, psi, var_x, var_psi
 
@@ -668,27 +689,50 @@ def _put_depth(st, s: DepthSample) -> None:
 # compiled on the sensors' rows). Each takes a sample's floats, writes the latest sample into
 # ``st`` as the _put_* stores do and says whether it was taken.
 
+#: :func:`dvl_plausible`'s verdicts: plausible (0); a component not finite; beyond the speed
+#: bound on u, v, w (``DVL_FAST + axis``); beyond the acceleration bound since the last taken
+#: sample on u, v, w (``DVL_JUMP + axis``): :meth:`WallEstimator._dvl_refusal` words them
+DVL_PLAUSIBLE, DVL_NOT_FINITE, DVL_FAST, DVL_JUMP = 0, 1, 2, 5
+#: ... and contradicted by the sonar (``_DVL_AGAINST_T`` set: every sample refused)
+DVL_AGAINST = 8
+#: the sonar's word on the DVL (:meth:`WallEstimator._judge_dvl_by_fix`): fixes in a row
+#: that contradict the dead-reckoned distance the same way, each by more than this distance
+#: rate (m/s: 0.15 m between two 2 Hz fixes, 3 sigma of a good fix's noise), each at most
+#: this long after the last applied fix (s: three 2 Hz fixes' span)
+DVL_AGAINST_FIXES, DVL_AGAINST_MPS, DVL_JUDGED_SPAN_S = 2, 0.3, 1.5
+
+
 @njit(cache=True)
-def dvl_plausible(st, t: float, u: float, v: float, w: float) -> bool:
+def dvl_plausible(st, t: float, u: float, v: float, w: float) -> int:
     """The DVL's physics gate: a finite body velocity (m/s) at ``t`` (s) the vehicle can have,
     each component within the vehicle's speed bound (``_DVL_VMAX_*``) and within what its
     acceleration bound (``_DVL_AMAX_*``) allows since the last taken sample, plus one sample's
     noise (``_DVL_DV_NOISE``; no last sample: the speed bound alone). The bounds are the
     vehicle's (:func:`core.limits.vehicle_velocity_bounds`), not the DVL's data sheet: one
-    sample of -12 m/s, within the data sheet's +-20, moves the dead-reckoned x by metres."""
+    sample of -12 m/s, within the data sheet's +-20, moves the dead-reckoned x by metres.
+
+    Returns :data:`DVL_PLAUSIBLE` (0), or the first test failed: :data:`DVL_NOT_FINITE`,
+    ``DVL_FAST + i`` (the speed bound, axis ``i`` of u, v, w; the three tested before any
+    acceleration), ``DVL_JUMP + i`` (the acceleration bound), :data:`DVL_AGAINST` (the
+    sonar's fixes contradicted the DVL: :meth:`WallEstimator._judge_dvl_by_fix`). ``st`` is
+    not written."""
     if not (math.isfinite(u) and math.isfinite(v) and math.isfinite(w)):
-        return False
-    if (abs(u) > st[_DVL_VMAX_U] or abs(v) > st[_DVL_VMAX_V]
-            or abs(w) > st[_DVL_VMAX_W]):
-        return False
+        return DVL_NOT_FINITE
+    if st[_DVL_AGAINST_T] != 0.0:   # (the sonar's fixes contradicted it: refused until reset)
+        return DVL_AGAINST
+    vel = (u, v, w)
+    for i in range(3):
+        if abs(vel[i]) > st[_DVL_VMAX_U + i]:
+            return DVL_FAST + i
     noise = st[_DVL_DV_NOISE]
     if st[_HAS_DVL] == 0.0 or noise == math.inf:   # (no last sample, or no gate set)
-        return True
+        return DVL_PLAUSIBLE
     dt = t - st[_DVL_T]
     dt = dt if dt > 0.0 else 0.0
-    return (abs(u - st[_DU]) <= st[_DVL_AMAX_U] * dt + noise
-            and abs(v - st[_DV]) <= st[_DVL_AMAX_V] * dt + noise
-            and abs(w - st[_DW]) <= st[_DVL_AMAX_W] * dt + noise)
+    for i in range(3):
+        if not abs(vel[i] - st[_DU + i]) <= st[_DVL_AMAX_U + i] * dt + noise:
+            return DVL_JUMP + i
+    return DVL_PLAUSIBLE
 
 
 @njit(cache=True)
@@ -699,7 +743,7 @@ def intake_dvl(st, t: float, u: float, v: float, w: float, valid: bool) -> bool:
     (``_DVL_LOST_T``). A valid finite sample refused by the physics gate is a dropout: the
     last one taken is held as through a lost ping (its age grows: ``dvl_hold_s``, the
     navigation watchdog). Returns whether it was taken."""
-    if valid and dvl_plausible(st, t, u, v, w):
+    if valid and dvl_plausible(st, t, u, v, w) == DVL_PLAUSIBLE:
         st[_HAS_DVL], st[_DVL_T], st[_DU], st[_DV], st[_DW] = 1.0, t, u, v, w
         st[_DVL_LOST] = 0.0
         return True
@@ -893,7 +937,8 @@ class WallEstimator:
               "depth_reacquire_s", "dvl_hold_s", "gyro_timeout_s", "max_fix_age_s", "history_s",
               "_depth_refused_since", "depth_refused", "depth_jumps", "last_depth_refusal",
               "_fix_var", "_dvl", "_dvl_lost_t", "_gyro", "_att", "_depth", "_ticks", "_fix_t",
-              "fixes_applied", "fixes_refused", "last_refusal")
+              "fixes_applied", "fixes_refused", "last_refusal", "_dvl_against_run",
+              "_dvl_against_t", "_dvl_against_rate")
 
     def state(self) -> dict:
         """The estimator's state: the latest samples, the tick history since the last fix's
@@ -913,6 +958,10 @@ class WallEstimator:
     history_s = _Figure(_HISTORY)
     dr_sigma_v_mps = _Figure(_SIGMA_V)
     dr_sigma_r = _Figure(_SIGMA_R)   # rad/s
+    # the sonar's word on the DVL (_judge_dvl_by_fix): the run, its verdict's time and rate
+    _dvl_against_run = _Figure(_DVL_AGAINST_RUN)
+    _dvl_against_t = _Figure(_DVL_AGAINST_T)
+    _dvl_against_rate = _Figure(_DVL_AGAINST_RATE)
 
     def _get_lever_arm(self) -> tuple[float, float, float]:
         """Sonar position from CO in the body frame, m (x and y in :attr:`_st`)."""
@@ -984,8 +1033,9 @@ class WallEstimator:
         """Load the intake's compiled rule that the Python intake calls compiled
         (:func:`intake_dvl`, its physics gate inside) from numba's cache, on a throwaway state:
         a real-time loop must not load it at its first DVL sample (core.clock.warm_engine,
-        tests/test_realtime_warm)."""
+        tests/test_realtime_warm); and the gate itself, which :meth:`_dvl_refusal` calls."""
         intake_dvl(np.zeros(_N_STATE), 0.0, 0.0, 0.0, 0.0, True)
+        dvl_plausible(np.zeros(_N_STATE), 0.0, 0.0, 0.0, 0.0)
 
     # ---------------------------------------------------------------------- intake
     def on_dvl(self, s: DvlSample) -> bool:
@@ -1008,23 +1058,30 @@ class WallEstimator:
         return False
 
     def _dvl_refusal(self, s: DvlSample) -> str:
-        """Why :func:`dvl_plausible` refused the valid sample ``s``."""
+        """Why :func:`dvl_plausible` refused the valid sample ``s``: its verdict (the rule's
+        one home; ``_st`` is as it was before ``s``, which was not taken) in words, with the
+        bound and the last taken sample it was tested against."""
         st, vel = self._st, (s.u, s.v, s.w)
-        last = self._dvl_s if st[_HAS_DVL] != 0.0 else None
-        dt = max(s.t - last.t, 0.0) if last is not None else 0.0
-        for i, (axis, c) in enumerate(zip("uvw", vel)):
-            vmax = st[_DVL_VMAX_U + i]
-            if abs(c) > vmax:
-                return (f"DVL sample {axis} {c:+.2f} m/s refused: beyond the vehicle's "
-                        f"{vmax:.2f} m/s (its terminal speed with a margin, and the current)")
-            if last is not None:
-                dv = c - (last.u, last.v, last.w)[i]
-                allowed = st[_DVL_AMAX_U + i] * dt + st[_DVL_DV_NOISE]
-                if abs(dv) > allowed:
-                    return (f"DVL sample {axis} {c:+.2f} m/s refused: {dv:+.2f} m/s from the last "
-                            f"taken {dt:.2f} s before; the vehicle changes it by {allowed:.2f} m/s "
-                            f"at most")
-        return "DVL sample refused"
+        code = dvl_plausible(st, s.t, s.u, s.v, s.w)
+        if code < DVL_FAST:   # (plausible or not finite: not a gate's refusal of a valid one)
+            return "DVL sample refused"
+        if code == DVL_AGAINST:
+            return (f"DVL sample refused: the sonar contradicts the DVL since "
+                    f"{st[_DVL_AGAINST_T]:.2f} s ({abs(st[_DVL_AGAINST_RUN]):.0f} fixes in a row "
+                    f"put the wall {'nearer' if st[_DVL_AGAINST_RUN] > 0 else 'farther'} than "
+                    f"dead-reckoned, a distance rate {st[_DVL_AGAINST_RATE]:+.2f} m/s off): "
+                    f"every sample refused until the next arm")
+        i = code - DVL_JUMP if code >= DVL_JUMP else code - DVL_FAST
+        axis, c = "uvw"[i], vel[i]
+        if code < DVL_JUMP:
+            return (f"DVL sample {axis} {c:+.2f} m/s refused: beyond the vehicle's "
+                    f"{st[_DVL_VMAX_U + i]:.2f} m/s (its terminal speed with a margin, and the "
+                    f"current)")
+        dt = max(s.t - st[_DVL_T], 0.0)
+        allowed = st[_DVL_AMAX_U + i] * dt + st[_DVL_DV_NOISE]
+        return (f"DVL sample {axis} {c:+.2f} m/s refused: {c - st[_DU + i]:+.2f} m/s from the "
+                f"last taken {dt:.2f} s before; the vehicle changes it by {allowed:.2f} m/s at "
+                f"most")
 
     def set_vehicle_bounds(self, speed_mps, accel_mps2, noise_mps: float) -> None:
         """The DVL's physics gate (:func:`dvl_plausible`): the vehicle's speed bound over the
@@ -1196,6 +1253,7 @@ class WallEstimator:
         """Forget every fix and the tick history (arming does so), keep the latest sensor
         samples, and start the history again at ``t`` as a new estimator would."""
         self._st[_HEAD], self._st[_N] = 0.0, 0.0
+        self._st[_DVL_AGAINST_RUN:_DVL_AGAINST_RATE + 1] = 0.0   # (the DVL trusted again)
         self._fix_t = -math.inf
         self._fix_var = (math.inf, math.inf)
         self.propagate(t)
@@ -1229,7 +1287,8 @@ class WallEstimator:
             return self._refuse(f"fix captured at {tc:.3f} s is not newer than the last "
                                 f"applied one ({self._fix_t:.3f} s)")
         var = (float(variance[0]), float(variance[1]))   # (before the restart: a bad one
-        code = restart_at_fix(tc, x, psi, self._st, self._ring)   # raises, nothing changed)
+        self._judge_dvl_by_fix(tc, x, var[0])                  # raises, nothing changed)
+        code = restart_at_fix(tc, x, psi, self._st, self._ring)
         if code == _FULL:   # (nothing changed)
             self._grow()
             code = restart_at_fix(tc, x, psi, self._st, self._ring)
@@ -1241,6 +1300,46 @@ class WallEstimator:
         self._fix_var = var
         self.fixes_applied += 1
         return True
+
+    def judge_dvl(self, fix, variance: tuple[float, float] = DEFAULT_FIX_VARIANCE) -> None:
+        """The sonar's word on the DVL from a good fix the gate refused for its innovation
+        (not applied: the estimate does not restart on it; ``Engine._take_fix``), as
+        :meth:`on_fix` takes it from every fix it applies (:meth:`_judge_dvl_by_fix`)."""
+        x, tc = float(fix.x), float(fix.t)
+        if math.isfinite(x) and math.isfinite(tc) and tc > self._fix_t:
+            self._judge_dvl_by_fix(tc, x, float(variance[0]))
+
+    def _judge_dvl_by_fix(self, tc: float, x: float, var_x: float) -> None:
+        """The sonar's word on the DVL, at a fix (``x`` m, its variance ``var_x`` m^2)
+        captured at ``tc`` s, before the estimate restarts on it. Between two fixes the
+        dead reckoning moves x on the DVL's velocity (eq. 2's distance rate) alone: when the
+        fix is beyond 3 sigma of the estimate's prediction there (its variance and the
+        fix's) and the last applied fix is at most :data:`DVL_JUDGED_SPAN_S` older, the
+        difference over that time is the distance rate's error. :data:`DVL_AGAINST_FIXES`
+        such fixes in a row, each over :data:`DVL_AGAINST_MPS` the same way, while the DVL is
+        taken: the DVL contradicts the sonar (a bias inside the physics bounds, a current
+        under a lost bottom lock read as motion): from then every DVL sample is refused
+        (:func:`dvl_plausible`, a dropout: the navigation watchdog's FAILSAFE keeps clear on
+        the sonar once it is stale) until :meth:`reset` (the operator's arm). A fix within
+        3 sigma, one too long after the last, or a DVL not taken ends the run. A healthy
+        run's fixes agree (within the gate's chi2): nothing changes."""
+        st = self._st
+        if st[_DVL_AGAINST_T] != 0.0:
+            return
+        dt = tc - self._fix_t
+        if not (st[_HAS_DVL] != 0.0 and st[_DVL_LOST] == 0.0 and 0.0 < dt <= DVL_JUDGED_SPAN_S):
+            st[_DVL_AGAINST_RUN] = 0.0
+            return
+        xp, _, var_p, _ = self.prediction_at(tc)
+        d = xp - x
+        if not (d * d > 9.0 * (var_p + var_x) and abs(d) > DVL_AGAINST_MPS * dt):
+            st[_DVL_AGAINST_RUN] = 0.0
+            return
+        sg, run = (1.0 if d > 0.0 else -1.0), st[_DVL_AGAINST_RUN]
+        run = run + sg if run * sg > 0.0 else sg   # (the same way: the run goes on)
+        st[_DVL_AGAINST_RUN] = run
+        if abs(run) >= DVL_AGAINST_FIXES:
+            st[_DVL_AGAINST_T], st[_DVL_AGAINST_RATE] = tc, d / dt
 
     def _refuse(self, why: str) -> bool:
         self.fixes_refused += 1
@@ -1261,10 +1360,10 @@ class WallEstimator:
         (:func:`dead_reckoning_variance`); (inf, inf) before the first fix."""
         # (the figures, the fix's time and variance read from the array at once: the copy
         # propagate_state reads)
-        sigma_v, sigma_r, _, _, power, fix_t, var_x, var_psi = (
+        _, sigma_r, _, _, power, fix_t, var_x, var_psi = (
             self._st[_SIGMA_V:_FIX_VPSI + 1].tolist())
         a = float(t) - fix_t
-        return dead_reckoning_variance((var_x, var_psi), sigma_v, sigma_r,
+        return dead_reckoning_variance((var_x, var_psi), _dr_sigma_v(self._st), sigma_r,
                                        a if a > 0.0 else 0.0,   # max(0, a) (NaN: 0)
                                        power)
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import random
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -168,23 +169,30 @@ def test_a_dvl_giving_only_implausible_samples_goes_stale():
 
 def test_dvl_spike_that_fools_the_surge_monitor_is_overruled_by_the_sonar_near_the_wall():
     # three DVL samples of u -1.4 m/s at 10 s (each within the vehicle's physics: taken; the
-    # true one after them is not, +1.74 m/s in 0.2 s): the estimate runs 1 m off the wall and
-    # the surge monitor would read "pushed astern, opening". Before the session-15 mends:
-    # FAILSAFE, disarmed at 11.58 s, and the current drifted the hull onto the wall from
-    # 22.17 s (155 contacts by 30 s). Now the sonar's strong fix, which the innovation gate
-    # rejects against the wrong estimate, puts the wall nearer than the distance held: the
-    # sonar outranks the estimate (ModeLadder._sonar_outranks) before the surge monitor's
-    # verdict, so neither the alarm nor the cut comes (the surge cut's own sonar guard,
-    # evasion.sonar_disagrees, is the second line behind it, for a fix beyond the distance held)
+    # true one after them is not, +1.74 m/s in 0.2 s, so the last wrong one is held): the
+    # estimate runs 1 m off the wall and the surge monitor would read "pushed astern,
+    # opening". Before the session-15 mends: FAILSAFE, disarmed at 11.58 s, and the current
+    # drifted the hull onto the wall from 22.17 s (155 contacts by 30 s). Session 15: the
+    # sonar's strong fix, which the innovation gate rejects against the wrong estimate, puts
+    # the wall nearer than the distance held: the sonar outranks the estimate
+    # (ModeLadder._sonar_outranks) before the surge monitor's verdict, so neither the alarm
+    # nor the cut comes (the surge cut's own sonar guard, evasion.sonar_disagrees, is the
+    # second line behind it, for a fix beyond the distance held). Session 16: the fixes at
+    # 10.5 and 11.0 s both contradict the dead reckoning the same way (the held sample): the
+    # sonar's word refuses the DVL (WallEstimator._judge_dvl_by_fix) until the next arm; TOO
+    # NEAR on the widened sigma, then the navigation FAILSAFE keeps clear on the sonar (no
+    # disarm, no cut)
     def change(eng, samples):
         return [dataclasses.replace(s, u=-1.4) if type(s) is DvlSample and 10.0 <= s.t < 10.5
                 else s for s in samples]
     eng, sim, closest, _, ticks = fly(28.0, change)
-    assert not sim.contacts and closest > 1.0
-    assert FAILSAFE not in {m for m, _ in ticks}
-    assert not [a for a in eng.alerts if a["level"] == "alarm"]
+    assert not sim.contacts and closest > 1.5
+    assert not [a for a in eng.alerts if "surge not responding" in a["text"]]
     taken = [a["text"] for a in eng.alerts if "the sonar outranks the estimate" in a["text"]]
     assert len(taken) == 1 and taken[0].startswith("fix at 10.50 s taken against the estimate: 256 inliers")
+    assert any("the sonar contradicts the DVL since 11.00 s" in t for t in alert_texts(eng))
+    assert eng.mode == FAILSAFE and "keeping clear of the wall on the sonar" in eng.mode_reason
+    assert eng.link.armed
 
 
 # -- the depth gate -------------------------------------------------------------------------
@@ -258,3 +266,96 @@ def test_refused_depth_samples_do_not_keep_the_depth_fresh():
     assert eng.mode == FAILSAFE and "depth" in eng.mode_reason
     first = [m for m, _ in ticks].index(FAILSAFE) * eng.config.period_s
     assert 10.8 < first < 11.5, first
+
+
+# -- the sonar's word on the DVL: a slow bias inside the physics bounds ----------------------
+
+def dvl_bias(bias_mps: float, over_s: float, at_s: float = 10.0):
+    """Every valid DVL sample's surge velocity less a bias grown linearly from 0 at ``at_s``
+    to ``bias_mps`` (m/s) over ``over_s`` and kept: a drift each sample of which the physics
+    gate takes (0.45 m/s^2 against the vehicle's 7.5), astern: the estimate opens from the
+    wall the vehicle closes."""
+    def change(eng, samples):
+        return [dataclasses.replace(s, u=s.u - bias_mps * min(1.0, (s.t - at_s) / over_s))
+                if type(s) is DvlSample and s.valid and s.t >= at_s else s for s in samples]
+    return change
+
+
+def test_the_sonar_contradicting_the_dead_reckoning_refuses_the_dvl():
+    fu = WallEstimator()
+    fu.set_vehicle_bounds(*vehicle_velocity_bounds(NominalModel.from_params()))
+
+    def fix(t, x):
+        return SimpleNamespace(t=t, x=x, psi=0.0, accepted=True)
+
+    def fly_to(t0, t1, u):
+        for k in range(int(round((t1 - t0) / 0.02))):
+            t = t0 + 0.02 * (k + 1)
+            fu.on_dvl(DvlSample(t, u, 0.0, 0.0, valid=True))
+            fu.propagate(t)
+    fu.on_dvl(DvlSample(0.0, 0.0, 0.0, 0.0, valid=True))
+    fu.propagate(0.0)
+    assert fu.on_fix(fix(0.0, 2.5), (1e-4, 1e-4))
+    fly_to(0.0, 0.5, -0.5)           # the DVL: opening at 0.5 m/s; the sonar: not moving
+    assert fu.on_fix(fix(0.5, 2.5), (1e-4, 1e-4))
+    assert fu._dvl_against_run == 1.0 and fu._dvl_against_t == 0.0
+    fly_to(0.5, 1.0, -0.5)
+    assert fu.on_dvl(DvlSample(1.0, -0.5, 0.0, 0.0, valid=True))
+    assert fu.on_fix(fix(1.0, 2.5), (1e-4, 1e-4))   # the second in a row: the verdict
+    assert fu._dvl_against_t == 1.0 and abs(fu._dvl_against_rate - 0.5) < 0.05
+    assert not fu.on_dvl(DvlSample(1.1, -0.5, 0.0, 0.0, valid=True))
+    assert fu.last_dvl_refusal.startswith("DVL sample refused: the sonar contradicts the DVL "
+                                          "since 1.00 s (2 fixes in a row put the wall nearer "
+                                          "than dead-reckoned, a distance rate +0.50 m/s off)")
+    assert fu._dvl.t == 1.0 and fu._dvl_lost_t is None   # a dropout: the DVL goes stale
+    fu.reset(1.2)   # the operator's arm: the DVL trusted again
+    assert fu.on_dvl(DvlSample(1.2, -0.5, 0.0, 0.0, valid=True))
+    assert fu._dvl_against_run == 0.0 and fu._dvl_against_t == 0.0
+
+
+def test_fixes_that_agree_with_the_dead_reckoning_leave_the_dvl_alone():
+    fu = WallEstimator()
+    fu.set_vehicle_bounds(*vehicle_velocity_bounds(NominalModel.from_params()))
+    fu.on_dvl(DvlSample(0.0, 0.2, 0.0, 0.0, valid=True))
+    fu.propagate(0.0)
+    for k in range(40):   # closing at 0.2 m/s on the DVL and on the sonar alike
+        t = 0.5 * k
+        for j in range(25):
+            tt = t - 0.5 + 0.02 * (j + 1)
+            if tt > 0.0:
+                fu.on_dvl(DvlSample(tt, 0.2, 0.0, 0.0, valid=True))
+                fu.propagate(tt)
+        assert fu.on_fix(SimpleNamespace(t=t, x=4.0 - 0.2 * t + 0.01 * (-1) ** k, psi=0.0,
+                                 accepted=True), (1e-4, 1e-4))
+    assert fu._dvl_against_run == 0.0 and fu._dvl_against_t == 0.0 and fu.dvl_refused == 0
+
+
+@pytest.mark.parametrize("quiet", [False, True])
+def test_a_slow_dvl_bias_in_a_current_is_refused_on_the_sonar_and_keeps_clear(quiet):
+    # 0.9 m/s of surge bias grown over 2 s from 10 s (each sample within the physics gate),
+    # a 0.1 m/s current into the wall. Before (7db5acb): the estimate opened 0.5 m from the
+    # sonar's wall between fixes, every fix or two taken against it, the sonar 0.95 m from
+    # the wall (inside the 1 m standoff, no TOO NEAR: the estimate said 1.56 m) at 15.5 s,
+    # LOST WALL three times in 60 s (21.5, 33.0, 47.0 s: the fan off the wall); at image
+    # fidelity LOST WALL at 59 s with the true distance 0.66 m and the estimate 3.36 m.
+    # Now the second contradicting fix (11.5 s) refuses the DVL: stale 1 s later, the
+    # navigation FAILSAFE keeps clear of the wall on the sonar, its fixes taken (the estimate's
+    # variance grows at the rate found wrong: 1 fix rejected, 51 before), closest 1.43 m
+    eng, sim, closest, _, ticks = fly(40.0, dvl_bias(0.9, 2.0), quiet=quiet)
+    assert not sim.contacts
+    assert closest > 1.3, closest
+    assert eng.fixes_rejected <= 2
+    modes = [m for m, _ in ticks]
+    first = modes.index(FAILSAFE) * eng.config.period_s
+    assert 12.0 < first < 13.0, first
+    assert set(modes[int(first / eng.config.period_s):]) == {FAILSAFE}
+    assert "dvl" in eng.mode_reason and "keeping clear of the wall on the sonar" in eng.mode_reason
+    assert any("the sonar contradicts the DVL" in t for t in alert_texts(eng))
+    assert eng.fusion._dvl_against_t > 10.0
+
+
+def test_a_slow_dvl_bias_flies_the_same_per_tick_and_through_the_quiet_tick():
+    a = fly(16.0, dvl_bias(0.9, 2.0))
+    b = fly(16.0, dvl_bias(0.9, 2.0), quiet=True)
+    assert a[4] == b[4]
+    assert alert_texts(a[0]) == alert_texts(b[0])

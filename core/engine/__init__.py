@@ -60,7 +60,7 @@ from core.engine.config import (CORNER_ACTIONS, CORNER_ANGLE_DEG, CORNER_DONE_DE
 from core.engine.commands import Commands
 from core.engine.evasion import Evasion
 from core.engine.ident import Ident
-from core.engine.ladder import ModeLadder
+from core.engine.ladder import ModeLadder, contradicts
 from core.engine.laws import ControlLaws
 from core.engine.lost import LostWall
 from core.engine.machine import FailsafeState, LostState, ModeState
@@ -496,6 +496,8 @@ class Engine(ModeLadder, ControlLaws, Perception, LostWall, Evasion, Ident, Watc
                 fix = self._turn_onto(fix, turn)
                 turned = True
         applied = self.fusion.on_fix(fix, fix_var) if fix.accepted and (apply or turned) else False
+        if apply and not fix.accepted and contradicts(self, fix):   # (a good fix refused for
+            self.fusion.judge_dvl(fix, fix_var)   # its innovation: the sonar's word on the DVL)
         if applied and fr is None:
             self._scan_fix_applied(fix, fix_var)
         self.last_fix = fix

@@ -393,7 +393,9 @@ def snapshot(engine: Any) -> EngineState:
 #: state added since version 3's first recordings, by part: what a recording without it
 #: restores (a state of its time: a false corner's confirmation and revert, session 15)
 ADDED_SINCE = {"engine": {"_corner_run": None, "_pre_turn": None},
-               "detector._gate": {"_gated": []}}
+               "detector._gate": {"_gated": []},
+               "fusion": {"_dvl_against_run": 0.0, "_dvl_against_t": 0.0,
+                          "_dvl_against_rate": 0.0}}
 
 
 def restore(engine: Any, state: EngineState) -> None:
