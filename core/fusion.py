@@ -327,9 +327,10 @@ _DEPTH_T = 46
 #: that contradicted the dead-reckoned distance (signed: + the estimate farther than the
 #: sonar), the capture time of the fix that ended the run (0: none; from then every DVL
 #: sample is refused, :func:`dvl_plausible`, until the estimator's reset) and the run's
-#: distance-rate error then (m/s)
-_DVL_AGAINST_RUN, _DVL_AGAINST_T, _DVL_AGAINST_RATE = range(54, 57)
-_N_STATE = 57
+#: distance-rate error then (m/s); the last judged fix's capture time and its innovation
+#: (the prediction less the fix, m: 0 for one applied, the estimate restarted on it)
+_DVL_AGAINST_RUN, _DVL_AGAINST_T, _DVL_AGAINST_RATE, _DVL_REF_T, _DVL_REF_D = range(54, 59)
+_N_STATE = 59
 #: the history's ring, a row a tick: its time, inputs (v1, r, phi, theta) and state (x, psi
 #: unwrapped, xdot), oldest at ``_HEAD``, ``_N`` rows
 _RT, _RV1X, _RV1Y, _RV1Z, _RR, _RPHI, _RTHETA, _RXX, _RPSI, _RXDOT = range(10)
@@ -938,7 +939,7 @@ class WallEstimator:
               "_depth_refused_since", "depth_refused", "depth_jumps", "last_depth_refusal",
               "_fix_var", "_dvl", "_dvl_lost_t", "_gyro", "_att", "_depth", "_ticks", "_fix_t",
               "fixes_applied", "fixes_refused", "last_refusal", "_dvl_against_run",
-              "_dvl_against_t", "_dvl_against_rate")
+              "_dvl_against_t", "_dvl_against_rate", "_dvl_ref_t", "_dvl_ref_d")
 
     def state(self) -> dict:
         """The estimator's state: the latest samples, the tick history since the last fix's
@@ -962,6 +963,8 @@ class WallEstimator:
     _dvl_against_run = _Figure(_DVL_AGAINST_RUN)
     _dvl_against_t = _Figure(_DVL_AGAINST_T)
     _dvl_against_rate = _Figure(_DVL_AGAINST_RATE)
+    _dvl_ref_t = _Figure(_DVL_REF_T)
+    _dvl_ref_d = _Figure(_DVL_REF_D)
 
     def _get_lever_arm(self) -> tuple[float, float, float]:
         """Sonar position from CO in the body frame, m (x and y in :attr:`_st`)."""
@@ -1253,7 +1256,7 @@ class WallEstimator:
         """Forget every fix and the tick history (arming does so), keep the latest sensor
         samples, and start the history again at ``t`` as a new estimator would."""
         self._st[_HEAD], self._st[_N] = 0.0, 0.0
-        self._st[_DVL_AGAINST_RUN:_DVL_AGAINST_RATE + 1] = 0.0   # (the DVL trusted again)
+        self._st[_DVL_AGAINST_RUN:_DVL_REF_D + 1] = 0.0   # (the DVL trusted again)
         self._fix_t = -math.inf
         self._fix_var = (math.inf, math.inf)
         self.propagate(t)
@@ -1287,7 +1290,7 @@ class WallEstimator:
             return self._refuse(f"fix captured at {tc:.3f} s is not newer than the last "
                                 f"applied one ({self._fix_t:.3f} s)")
         var = (float(variance[0]), float(variance[1]))   # (before the restart: a bad one
-        self._judge_dvl_by_fix(tc, x, var[0])                  # raises, nothing changed)
+        self._judge_dvl_by_fix(tc, x, var[0], True)            # raises, nothing changed)
         code = restart_at_fix(tc, x, psi, self._st, self._ring)
         if code == _FULL:   # (nothing changed)
             self._grow()
@@ -1307,39 +1310,42 @@ class WallEstimator:
         :meth:`on_fix` takes it from every fix it applies (:meth:`_judge_dvl_by_fix`)."""
         x, tc = float(fix.x), float(fix.t)
         if math.isfinite(x) and math.isfinite(tc) and tc > self._fix_t:
-            self._judge_dvl_by_fix(tc, x, float(variance[0]))
+            self._judge_dvl_by_fix(tc, x, float(variance[0]), False)
 
-    def _judge_dvl_by_fix(self, tc: float, x: float, var_x: float) -> None:
+    def _judge_dvl_by_fix(self, tc: float, x: float, var_x: float, applied: bool) -> None:
         """The sonar's word on the DVL, at a fix (``x`` m, its variance ``var_x`` m^2)
-        captured at ``tc`` s, before the estimate restarts on it. Between two fixes the
-        dead reckoning moves x on the DVL's velocity (eq. 2's distance rate) alone: when the
-        fix is beyond 3 sigma of the estimate's prediction there (its variance and the
-        fix's) and the last applied fix is at most :data:`DVL_JUDGED_SPAN_S` older, the
-        difference over that time is the distance rate's error. :data:`DVL_AGAINST_FIXES`
-        such fixes in a row, each over :data:`DVL_AGAINST_MPS` the same way, while the DVL is
-        taken: the DVL contradicts the sonar (a bias inside the physics bounds, a current
-        under a lost bottom lock read as motion): from then every DVL sample is refused
+        captured at ``tc`` s, before the estimate restarts on it (``applied``; else one the
+        gate refused: :meth:`judge_dvl`). Between two fixes the dead reckoning moves x on the
+        DVL's velocity (eq. 2's distance rate) alone, so the fix's innovation (the
+        prediction at ``tc`` less ``x``) grows from the last judged fix's (0 after one
+        applied: the estimate restarted on it) by the distance rate's error times the time
+        between them; an estimate that is merely offset (a ghost fix it rests on) keeps its
+        innovation and says nothing of the DVL. A growth beyond 3 sigma (the prediction's
+        variance and the fix's) and over :data:`DVL_AGAINST_MPS`, at most
+        :data:`DVL_JUDGED_SPAN_S` after the last judged fix, :data:`DVL_AGAINST_FIXES` times
+        in a row the same way while the DVL is taken: the DVL contradicts the sonar (a bias
+        inside the physics bounds): from then every DVL sample is refused
         (:func:`dvl_plausible`, a dropout: the navigation watchdog's FAILSAFE keeps clear on
-        the sonar once it is stale) until :meth:`reset` (the operator's arm). A fix within
-        3 sigma, one too long after the last, or a DVL not taken ends the run. A healthy
-        run's fixes agree (within the gate's chi2): nothing changes."""
+        the sonar once it is stale) until :meth:`reset` (the operator's arm). Any other fix
+        ends the run. A healthy run's fixes agree with the dead reckoning: nothing changes."""
         st = self._st
         if st[_DVL_AGAINST_T] != 0.0:
             return
-        dt = tc - self._fix_t
-        if not (st[_HAS_DVL] != 0.0 and st[_DVL_LOST] == 0.0 and 0.0 < dt <= DVL_JUDGED_SPAN_S):
-            st[_DVL_AGAINST_RUN] = 0.0
-            return
         xp, _, var_p, _ = self.prediction_at(tc)
         d = xp - x
-        if not (d * d > 9.0 * (var_p + var_x) and abs(d) > DVL_AGAINST_MPS * dt):
+        t_ref, d_ref = st[_DVL_REF_T], st[_DVL_REF_D]
+        st[_DVL_REF_T], st[_DVL_REF_D] = tc, (0.0 if applied else d)
+        dt, grew = tc - t_ref, d - d_ref
+        if not (st[_HAS_DVL] != 0.0 and st[_DVL_LOST] == 0.0 and math.isfinite(self._fix_t)
+                and t_ref >= self._fix_t and 0.0 < dt <= DVL_JUDGED_SPAN_S
+                and grew * grew > 9.0 * (var_p + var_x) and abs(grew) > DVL_AGAINST_MPS * dt):
             st[_DVL_AGAINST_RUN] = 0.0
             return
-        sg, run = (1.0 if d > 0.0 else -1.0), st[_DVL_AGAINST_RUN]
+        sg, run = (1.0 if grew > 0.0 else -1.0), st[_DVL_AGAINST_RUN]
         run = run + sg if run * sg > 0.0 else sg   # (the same way: the run goes on)
         st[_DVL_AGAINST_RUN] = run
         if abs(run) >= DVL_AGAINST_FIXES:
-            st[_DVL_AGAINST_T], st[_DVL_AGAINST_RATE] = tc, d / dt
+            st[_DVL_AGAINST_T], st[_DVL_AGAINST_RATE] = tc, grew / dt
 
     def _refuse(self, why: str) -> bool:
         self.fixes_refused += 1

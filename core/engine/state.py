@@ -395,7 +395,7 @@ def snapshot(engine: Any) -> EngineState:
 ADDED_SINCE = {"engine": {"_corner_run": None, "_pre_turn": None},
                "detector._gate": {"_gated": []},
                "fusion": {"_dvl_against_run": 0.0, "_dvl_against_t": 0.0,
-                          "_dvl_against_rate": 0.0}}
+                          "_dvl_against_rate": 0.0, "_dvl_ref_t": 0.0, "_dvl_ref_d": 0.0}}
 
 
 def restore(engine: Any, state: EngineState) -> None:
