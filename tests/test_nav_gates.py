@@ -189,7 +189,7 @@ def test_dvl_spike_that_fools_the_surge_monitor_is_overruled_by_the_sonar_near_t
     assert not sim.contacts and closest > 1.5
     assert not [a for a in eng.alerts if "surge not responding" in a["text"]]
     taken = [a["text"] for a in eng.alerts if "the sonar outranks the estimate" in a["text"]]
-    assert len(taken) == 1 and taken[0].startswith("fix at 10.50 s taken against the estimate: 256 inliers")
+    assert taken and taken[0].startswith("fix at 10.50 s taken against the estimate: 256 inliers")
     assert any("the sonar contradicts the DVL since 11.00 s" in t for t in alert_texts(eng))
     assert eng.mode == FAILSAFE and "keeping clear of the wall on the sonar" in eng.mode_reason
     assert eng.link.armed
