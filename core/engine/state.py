@@ -395,7 +395,9 @@ def snapshot(engine: Any) -> EngineState:
 #: state added since version 3's first recordings, by part: what a recording without it
 #: restores (a state of its time: a false corner's confirmation and revert, session 15)
 ADDED_SINCE = {"engine": {"_corner_run": None, "_pre_turn": None, "_detector_change": None},
-               "detector._gate": {"_gated": []}}
+               "detector._gate": {"_gated": []},
+               "fusion": {"_dvl_against_run": 0.0, "_dvl_against_t": 0.0,
+                          "_dvl_against_rate": 0.0, "_dvl_ref_t": 0.0, "_dvl_ref_d": 0.0}}
 
 
 def restore(engine: Any, state: EngineState) -> None:
