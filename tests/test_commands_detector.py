@@ -99,3 +99,24 @@ def test_a_change_before_the_last_fix_is_not_named():
     r = _fly("fix", 40.0, ((20.0, _set("ransac_iters", 300)),), silence_sonar_s=30.0)
     lost = [why for _t, _frm, to, why in r["modes"] if to == "LOST WALL"]
     assert lost and "detector" not in lost[0]
+
+
+def test_the_change_named_is_engine_state_and_a_recording_without_it_restores_to_none():
+    import json
+
+    from core.engine import Engine
+    from core.engine.state import EngineState, restore, snapshot
+    text = PAPER_CALM.replace("settle_s = 40.0", "settle_s = 10.0").replace("duration_s = 120.0", "duration_s = 20.0")
+    sc = parse_scenario(text, "detector-state", "test")
+    sim, link, cfg = build(sc, 1, "fix")
+    r = fly_armed(sim, link, cfg, 12.0, ((10.0, lambda e: e.command(_set("ransac_iters", 300))),))
+    eng = r["engine"]
+    assert r["acted"][0]["ok"] and eng._detector_change == (pytest.approx(10.0), "ransac_iters 300")
+    state = json.loads(json.dumps(snapshot(eng).as_json()))
+    fresh = Engine(build(sc, 1, "fix")[1], cfg)
+    restore(fresh, EngineState.from_json(state))
+    assert fresh._detector_change == eng._detector_change
+    del state["parts"]["engine"]["_detector_change"]   # a recording made before it was state
+    older = Engine(build(sc, 1, "fix")[1], cfg)
+    restore(older, EngineState.from_json(state))
+    assert older._detector_change is None
