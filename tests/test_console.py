@@ -20,7 +20,7 @@ from console.commands import CommandQueue
 from console.main_screen import MainScreen
 from console.messages import CommandRequested
 from console.screens import HelpScreen
-from console.source import LiveSource
+from console.source import LOST_AFTER_S, LiveSource
 from console.widgets.panels import PARAMS, ModeBar
 from core.channel import CoreClient
 from core.server import free_port_pair, start_core_process
@@ -138,6 +138,37 @@ async def until(pilot, pred, timeout=30.0):
             return True
         await pilot.pause(0.05)
     return False
+
+
+async def until_due(pilot, pred, due, turns: int = 100) -> bool:
+    """Pause the app until ``pred()`` is true (True), or False once ``due()`` (the app's own
+    state says ``pred`` must follow: e.g. the silence its source measures is past the
+    threshold the console acts on) has held for ``turns`` turns of the Pilot's pause loop
+    without it (each turn lets the app handle its pending messages and timers). No window on
+    the wall clock: under load the turns come as slowly as the app runs, so a loaded host
+    cannot fail the wait while the app keeps up (the 10 s and 5 s windows of CORE STARTING,
+    CORE LOST and the connect hint failed at load 15); a ``due`` that never comes is ended
+    by pytest's timeout."""
+    held = 0
+    while not pred():
+        if due():
+            held += 1
+            if held > turns:
+                return False
+        await pilot.pause(0.05)
+    return True
+
+
+def core_silent(app) -> bool:
+    """The live source's own reason to report the core lost: its client heard no telemetry
+    for :data:`console.source.LOST_AFTER_S` (a CoreLost message follows at its next poll)."""
+    return app.source.client.telemetry_age() > LOST_AFTER_S
+
+
+def core_heard(app) -> bool:
+    """The live source's client heard telemetry within :data:`console.source.LOST_AFTER_S`
+    (the view shows the core back at its next poll)."""
+    return app.source.client.telemetry_age() < LOST_AFTER_S
 
 
 def _app(address):
@@ -403,10 +434,10 @@ async def test_core_lost_is_shown_and_a_restarted_core_is_picked_up(tmp_path):
         async with app.run_test(size=SIZE) as pilot:
             assert await until(pilot, lambda: main.core_state == "ok", 120)  # may JIT-compile
             await asyncio.get_running_loop().run_in_executor(None, _stop, proc)
-            assert await until(pilot, lambda: main.core_state == "lost", 30)
+            assert await until_due(pilot, lambda: main.core_state == "lost", lambda: core_silent(app))
             assert "CORE LOST" in app.query_one(ModeBar).text.plain
             proc, _ = _start(tmp_path, address, "second")
-            assert await until(pilot, lambda: main.core_state == "ok", 60)
+            assert await until_due(pilot, lambda: main.core_state == "ok", lambda: core_heard(app))
             assert "CORE LOST" not in app.query_one(ModeBar).text.plain
             # commands reach the new core too
             await press(pilot, "d")

@@ -20,8 +20,8 @@ import signal
 import pytest
 from rich.console import Console
 
-from test_console import (IDENT_LEAD_S, SIZE, Core, _app, _start, _stop, _telemetry, press, run_async,
-                          run_from_palette, until)
+from test_console import (IDENT_LEAD_S, SIZE, Core, _app, _start, _stop, _telemetry, core_heard, core_silent,
+                          press, run_async, run_from_palette, until, until_due)
 from test_console_snapshot import REPLAY, RecordedTraffic, _rows, _with, load
 
 from console.app import ConsoleApp
@@ -43,6 +43,12 @@ def _alert_rows(app) -> list[str]:
 def _alerts(view, level: str | None = None) -> list[str]:
     """The whole text of every alert the view logged (of ``level``)."""
     return [text for _, lv, text in view.alert_log if level is None or lv == level]
+
+
+def _silent_for(view, s: float) -> bool:
+    """The view's own clock says no telemetry came for ``s`` seconds (its ``check_clock``,
+    twice a second, acts on it: the stale age, a start-up pause turned CORE LOST)."""
+    return view._last_rx is not None and view.clock() - view._last_rx >= s
 
 
 def _styles(text) -> set[str]:
@@ -147,8 +153,9 @@ async def test_core_lost_greys_every_panel_with_its_age_and_the_reconnect_clears
         assert "consistent" in app.query_one(EstimatePanel).text.plain
         os.kill(core.proc.pid, signal.SIGSTOP)
         try:
-            assert await until(pilot, lambda: view.core_state == "lost", 10)
-            assert await until(pilot, lambda: view.stale_s is not None and view.stale_s >= 2.0, 10)
+            assert await until_due(pilot, lambda: view.core_state == "lost", lambda: core_silent(app))
+            assert await until_due(pilot, lambda: view.stale_s is not None and view.stale_s >= 2.0,
+                                   lambda: _silent_for(view, 2.0))
             bar = app.query_one(ModeBar).text.plain
             assert bar.startswith(" CORE LOST ") and re.search(r"no telemetry for \d+ s from \S+", bar), bar
             for sel in ("#estimate", "#tuning", "#thrust", "#links"):
@@ -165,11 +172,13 @@ async def test_core_lost_greys_every_panel_with_its_age_and_the_reconnect_clears
             assert "unknown" in est and "consistent" not in est
             assert any(a.startswith("core lost: no telemetry for") for a in _alerts(view, "alarm"))
             await press(pilot, "d")   # no answer from a frozen core: refused in red
-            assert await until(pilot, lambda: "bold red" in _styles(view.message), 10)
+            # the command's COMMAND_TIMEOUT_S wait for an answer from the frozen core, then the message
+            assert await until_due(pilot, lambda: "bold red" in _styles(view.message),
+                                   lambda: core_silent(app), 400)
         finally:
             os.kill(core.proc.pid, signal.SIGCONT)
-        assert await until(pilot, lambda: view.core_state == "ok", 20)
-        assert await until(pilot, lambda: _links_ok_green(app), 5)
+        assert await until_due(pilot, lambda: view.core_state == "ok", lambda: core_heard(app))
+        assert await until_due(pilot, lambda: _links_ok_green(app), lambda: core_heard(app), 400)
         assert view.stale_s is None and not view.has_class("-stale")
         assert "bold red" not in _styles(view.message) and view.message.plain.startswith("core back at")
         assert not any("STALE" in app.query_one(sel).border_title for sel in ("#estimate", "#links"))
@@ -190,26 +199,27 @@ async def test_a_pause_while_the_core_starts_is_no_alarm_unless_it_lasts(core):
         assert await until(pilot, lambda: view.core_state == "ok", 30)
         os.kill(core.proc.pid, signal.SIGSTOP)
         try:
-            assert await until(pilot, lambda: view.core_state == "starting", 10)
+            assert await until_due(pilot, lambda: view.core_state == "starting", lambda: core_silent(app))
             bar = app.query_one(ModeBar).text
             assert bar.plain.startswith(" CORE STARTING ") and "bold red" not in _styles(bar), bar.plain
             assert view.has_class("-stale")
         finally:
             os.kill(core.proc.pid, signal.SIGCONT)
-        assert await until(pilot, lambda: view.core_state == "ok", 20)
+        assert await until_due(pilot, lambda: view.core_state == "ok", lambda: core_heard(app))
         # (the core's own alarms on waking from the freeze aside: a stale link, a failsafe)
         assert not [a for a in _alerts(view, "alarm") if a.startswith("core lost")], _alerts(view, "alarm")
         assert any(a.startswith("core starting: no telemetry") for a in _alerts(view, "info"))
         view.start_lost_s = 2.0
         os.kill(core.proc.pid, signal.SIGSTOP)
         try:
-            assert await until(pilot, lambda: view.core_state == "starting", 10)
-            assert await until(pilot, lambda: view.core_state == "lost", 10)
+            assert await until_due(pilot, lambda: view.core_state == "starting", lambda: core_silent(app))
+            assert await until_due(pilot, lambda: view.core_state == "lost",
+                                   lambda: _silent_for(view, view.start_lost_s))
             assert app.query_one(ModeBar).text.plain.startswith(" CORE LOST ")
             assert any(a.startswith("core lost: no telemetry") for a in _alerts(view, "alarm"))
         finally:
             os.kill(core.proc.pid, signal.SIGCONT)
-        assert await until(pilot, lambda: view.core_state == "ok", 20)
+        assert await until_due(pilot, lambda: view.core_state == "ok", lambda: core_heard(app))
         assert core.proc.poll() is None   # stopped and continued twice, the core lives (core.lifetime)
         await app.action_quit()
 
@@ -225,8 +235,9 @@ async def test_connect_to_a_port_where_nothing_listens_says_what_to_check():
     view.connect_hint_s = 1.0
     async with app.run_test(size=SIZE) as pilot:
         bar = app.query_one(ModeBar)
-        assert await until(pilot, lambda: "waiting for the core" in bar.text.plain, 5)
-        assert await until(pilot, lambda: view.waited_s is not None, 10)
+        assert await until_due(pilot, lambda: "waiting for the core" in bar.text.plain, lambda: True)
+        assert await until_due(pilot, lambda: view.waited_s is not None, lambda: view._start_t is not None
+                               and view.clock() - view._start_t >= view.connect_hint_s)
         plain = bar.text.plain
         assert plain.startswith(" CONNECTING  no core answers at " + address), plain
         hint = _alerts(view, "warning")
