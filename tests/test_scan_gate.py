@@ -17,23 +17,14 @@ import pytest
 
 from core.detect.detector import WallFix
 from core.engine import Engine
-from core.recording import EngineRecorder
 from sim.scenario import BUILTINS, build, parse_scenario
+from test_ghost_fix import Log
 
 #: the knock's time, s (SERVOING on the wall since about 30 s), and the flight's end
 KNOCK_S, END_S = 34.0, 44.0
 #: bluerov2-wall with the per-beam update, in a 0.1 m/s current towards the wall (north)
 BEAM_CURRENT = (BUILTINS["bluerov2-wall"] + "\n[current]\nspeed_mps = 0.1\ndirection_deg = 0.0\n"
                 + '\n[scan]\nfix = "beam"\n')
-
-
-class _Alerts(EngineRecorder):
-    def __init__(self) -> None:
-        self.alerts: list[tuple[float, str, str]] = []
-
-    def write(self, kind: str, t: float, payload: dict | None = None) -> None:
-        if kind == "alert":
-            self.alerts.append((t, payload["level"], payload["text"]))
 
 
 def _knocked_flight(dx_m: float, dpsi_deg: float) -> dict:
@@ -43,7 +34,7 @@ def _knocked_flight(dx_m: float, dpsi_deg: float) -> dict:
     truth after the knock, the true distances, the modes and the alerts."""
     simulator, link, cfg = build(parse_scenario(BEAM_CURRENT, "bluerov2-wall-beam-current", "test"),
                                  None, "image")
-    log = _Alerts()
+    log = Log()
     eng = Engine(link, cfg, recorder=log)
     assert eng.command({"op": "arm"})["ok"]
     out = {"t": [], "e_psi_deg": [], "e_x_m": [], "x_true": [], "modes": set()}
