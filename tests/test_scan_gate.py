@@ -10,15 +10,17 @@ core.engine.stretch: "no sonar beams"), so there is no second path to compare.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
 import pytest
 
 from core.detect.detector import WallFix
-from core.engine import Engine
+from core.engine import Engine, EngineConfig
 from sim.scenario import BUILTINS, build, parse_scenario
 from test_ghost_fix import Log
+from tools.replay import ReplayLink
 
 #: the knock's time, s (SERVOING on the wall since about 30 s), and the flight's end
 KNOCK_S, END_S = 34.0, 44.0
@@ -94,3 +96,26 @@ def test_an_estimate_knocked_1_m_farther_is_restarted_before_the_standoff():
     late = f["t"] >= KNOCK_S + 3.0
     assert f["e_x_m"][late].max() < 0.1
     assert f["x_true"].min() > 0.9, f["x_true"].min()      # TOO NEAR backs it off the 1.0 m standoff
+
+
+def _sweep(x: float = 1.5, psi_deg: float = 0.0, accepted: bool = True, reason: str = "ok",
+           nis: float = math.nan) -> WallFix:
+    fix = WallFix(10.0, x, math.radians(psi_deg), 12, 1.0, 0.0, np.zeros((0, 2), np.float32),
+                  np.zeros(0, bool), "ransac", accepted, reason)
+    return dataclasses.replace(fix, nis=nis)
+
+
+def test_a_sweep_disputes_the_estimate_only_on_a_disagreement():
+    eng = Engine(ReplayLink(0.0, armed=False), EngineConfig())
+    pred = (1.5, 0.0)
+    d = eng._sweep_disputes
+    assert not d(_sweep(nis=1.0), False, pred)                        # agrees: the beams keep it
+    assert not d(_sweep(x=1.9, psi_deg=10.0), False, pred)             # within the jump limits
+    assert not d(_sweep(x=3.0), False, None)                           # nothing to dispute
+    assert d(_sweep(nis=20.0), False, pred)                            # beyond innovation_chi2
+    assert d(_sweep(x=2.1), False, pred)                               # beyond max_jump_x_m
+    assert d(_sweep(psi_deg=-16.0), False, pred)                       # beyond max_jump_psi_deg
+    assert d(_sweep(), True, pred)                                     # re-acquired against it
+    assert d(_sweep(accepted=False, reason="innovation 50.0 > chi2 9.21"), False, pred)
+    assert d(_sweep(accepted=False, reason="jump 1.00 m > 0.50 m"), False, pred)
+    assert not d(_sweep(accepted=False, reason="too few points (3 < 5)"), False, pred)
