@@ -210,13 +210,21 @@ async def test_a_pause_while_the_core_starts_is_no_alarm_unless_it_lasts(core):
         assert not [a for a in _alerts(view, "alarm") if a.startswith("core lost")], _alerts(view, "alarm")
         assert any(a.startswith("core starting: no telemetry") for a in _alerts(view, "info"))
         view.start_lost_s = 2.0
+        infos = len(_alerts(view, "info"))
         os.kill(core.proc.pid, signal.SIGSTOP)
         try:
-            assert await until_due(pilot, lambda: view.core_state == "starting", lambda: core_silent(app))
+            # CORE STARTING, then CORE LOST at start_lost_s; or CORE LOST at once when the
+            # source's first report of the silence already says start_lost_s or more (a loaded
+            # host's late poll: LOST_AFTER_S 1.5 s leaves the pause 0.5 s to be reported in)
+            assert await until_due(pilot, lambda: view.core_state in ("starting", "lost"),
+                                   lambda: core_silent(app))
             assert await until_due(pilot, lambda: view.core_state == "lost",
                                    lambda: _silent_for(view, view.start_lost_s))
             assert app.query_one(ModeBar).text.plain.startswith(" CORE LOST ")
-            assert any(a.startswith("core lost: no telemetry") for a in _alerts(view, "alarm"))
+            lost = [a for a in _alerts(view, "alarm") if a.startswith("core lost: no telemetry")]
+            assert lost, _alerts(view)
+            if not [a for a in _alerts(view, "info")[infos:] if a.startswith("core starting")]:
+                assert float(re.search(r"no telemetry for ([\d.]+) s", lost[-1]).group(1)) >= 2.0, lost
         finally:
             os.kill(core.proc.pid, signal.SIGCONT)
         assert await until_due(pilot, lambda: view.core_state == "ok", lambda: core_heard(app))
