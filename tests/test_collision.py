@@ -84,9 +84,11 @@ CURRENT_AT_STANDOFF = PAPER_CALM.replace("duration_s = 120.0", "duration_s = 90.
 WAVES_AT_STANDOFF = PAPER_CALM.replace("duration_s = 120.0", "duration_s = 90.0") \
     .replace("settle_s = 40.0", "settle_s = 30.0").replace("x_d = 2.5", "x_d = 1.0") + \
     "\n[waves]\nheight_m = 0.5\nperiod_s = 3.0\ndirection_deg = 15.0\nreflection = 0.9\n"
-# the thrust gone on X with the same current: nothing holds the vehicle off the wall
-DEAD_SURGE = CURRENT_AT_STANDOFF + \
-    '\n[[faults]]\nkind = "thruster"\nstart_s = 20.0\nduration_s = 70.0\naxis = "X"\nmode = "weak"\ngain = 0.0\n'
+# the horizontal thrust gone (X, Y and yaw) with the same current: nothing can hold the vehicle
+# off the wall (with surge alone gone, the evasion's sway and yaw keep it clear since session 16)
+DEAD_SURGE = CURRENT_AT_STANDOFF + "".join(
+    f'\n[[faults]]\nkind = "thruster"\nstart_s = 20.0\nduration_s = 70.0\naxis = "{ax}"\nmode = "weak"\ngain = 0.0\n'
+    for ax in ("X", "Y", "N"))
 
 
 @pytest.fixture(scope="module")

@@ -243,7 +243,9 @@ async def test_connect_to_a_port_where_nothing_listens_says_what_to_check():
     view.connect_hint_s = 1.0
     async with app.run_test(size=SIZE) as pilot:
         bar = app.query_one(ModeBar)
-        assert await until_due(pilot, lambda: "waiting for the core" in bar.text.plain, lambda: True)
+        # (a slow first frame may pass connect_hint_s before it: the bar then shows the hint at once)
+        assert await until_due(pilot, lambda: "waiting for the core" in bar.text.plain
+                               or view.waited_s is not None, lambda: True)
         assert await until_due(pilot, lambda: view.waited_s is not None, lambda: view._start_t is not None
                                and view.clock() - view._start_t >= view.connect_hint_s)
         plain = bar.text.plain
