@@ -98,7 +98,9 @@ def test_lost_wall_after_timeout_then_reacquired():
     eng.command({"op": "arm"})
     run_lockstep(eng, link, 10.0)
     assert eng.mode == "SERVOING"
-    assert eng.command({"op": "set", "key": "threshold", "value": 255})["ok"]
+    # the operator cannot blind the sonar while it follows the wall (tried on the latest frame) ...
+    assert "refused while SERVOING" in eng.command({"op": "set", "key": "threshold", "value": 255})["error"]
+    eng.detector.update(threshold=255)   # ... so the sonar is blinded behind the commands' back
     last_fix_t = eng.last_fix.t if eng.last_fix.accepted else None
     t_lost = run_until(eng, link, lambda e: e.mode == "LOST WALL", 20.0)
     # lost when the last accepted fix (captured at <= 10 s) is 3 s old
@@ -287,7 +289,7 @@ def test_yaw_search_turns_at_the_configured_rate_in_searching_and_lost_wall_hold
     eng = Engine(link, dataclasses.replace(cfg, search_yaw_rate_deg_s=5.0, lost_wall_timeout_s=1.0))
     eng.command({"op": "arm"})
     run_lockstep(eng, link, 30.0)
-    eng.command({"op": "set", "key": "threshold", "value": 255})  # the sonar goes blind
+    eng.detector.update(threshold=255)  # the sonar goes blind (an operator's set is refused)
     run_until(eng, link, lambda e: e.mode == "LOST WALL", 34.0)
     run_lockstep(eng, link, 6.0)
     assert eng.mode == "LOST WALL"
