@@ -92,19 +92,29 @@ def _stop(r: dict) -> tuple[float, str, float]:
 
 
 @pytest.mark.parametrize("current", [0.1, 0.3])
-def test_ident_with_the_dvl_reading_zero_stops_before_the_clearance_on_the_sonar(flights, current):
+def test_ident_with_the_dvl_reading_zero_ends_clear_of_the_wall_on_the_sonar(flights, current):
+    # Two rules end it, whichever the fixes meet first: IDENT's guard on a strong fix nearer
+    # than min_standoff_m + IDENT_CLEARANCE_M (taken against the estimate), or the sonar's
+    # verdict on the DVL (two fixes whose innovation grows the same way: the DVL refused, the
+    # navigation FAILSAFE keeping clear on the sonar; navsafe, session 16). Since both merged,
+    # the verdict comes first in these flights (48.6 s and 49.2 s, the fix then 1.63 m and
+    # 1.36 m away). Before either: IDENT stopped at true 0.96 m and 0.77 m, and in 0.3 m/s a
+    # false "surge not responding" disarmed the vehicle onto the wall at 0.15 m.
     r = flights[(current, True)]
     assert r["ack"]
-    t, why, x_true = _stop(r)
-    limit = r["min_standoff_m"] + IDENT_CLEARANCE_M
-    assert x_true > r["min_standoff_m"] + 0.1, (t, why, x_true)   # (before: 0.96 m, 0.77 m)
-    assert float(why.split("wall ")[1].split(" m")[0]) < limit
+    ends = [(t, m, why) for t, m, why in r["modes"] if t > T_IDENT and m != "IDENT"]
+    assert ends, r["modes"]
+    t, mode, why = ends[0]
+    stopped = mode == "SEARCHING" and "identification stopped" in why
+    kept_clear = mode == "FAILSAFE" and "keeping clear of the wall on the sonar" in why
+    assert stopped or kept_clear, ends[0]
+    if stopped:
+        assert float(why.split("wall ")[1].split(" m")[0]) < r["min_standoff_m"] + IDENT_CLEARANCE_M
+    x_true = float(r["x"][np.searchsorted(r["t"], t)])
+    assert x_true > r["min_standoff_m"] + 0.1, (t, why, x_true)
     assert r["contacts"] == 0 and r["closest_m"] > 0.7, r["closest_m"]
-    # the sonar's fixes were taken against the estimate, each with its reason
-    taken = [a for a in r["alerts"] if "taken against the estimate" in a[2]]
-    assert taken and all("inliers put the wall" in a[2] for a in taken), r["alerts"]
-    # no false surge FAILSAFE after it, never disarmed
-    assert not [m for m in r["modes"] if m[1] == "FAILSAFE"], r["modes"]
+    # never disarmed, no false surge FAILSAFE (the one that held the vehicle on the wall)
+    assert not [m for m in r["modes"] if m[1] == "DISARMED" or (m[1] == "FAILSAFE" and "surge" in m[2])], r["modes"]
 
 
 @pytest.mark.parametrize("current", [0.1, 0.3])

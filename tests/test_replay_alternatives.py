@@ -56,13 +56,15 @@ def calm(calm_path):
 def fit_switched(tmp_path_factory):
     """A recording begun in mid-session (test_engine_state's Session: paper-calm in a current,
     the sonar silent 9.5-13.5 s) during which the operator drives the fix by least squares
-    for 2 s and then by RANSAC again, and the sonar goes silent."""
+    from 4.2 to 6 s and then by RANSAC again, and the sonar goes silent."""
     from test_engine_state import Session
     s = Session(tmp_path_factory.mktemp("fit_switched"))
     s.cmd({"op": "arm"})
     s.run_to(2.0)
     assert s.svc.handle({"op": "record", "path": s.path.name})["ok"]
-    s.run_to(4.0)
+    # (after the 4.0 s frame: a detector change is tried on the latest frame first, and least
+    # squares loses the wall on the 3.5 s one (15 inliers < 20), so a switch at 4.0 s is refused)
+    s.run_to(4.2)
     s.cmd({"op": "set", "key": "fit", "value": "lsq"})
     s.run_to(6.0)
     s.cmd({"op": "set", "key": "fit", "value": "ransac"})
@@ -90,9 +92,10 @@ def test_a_fit_switched_to_least_squares_and_back_midway_replays_exactly_through
     rep = replay(fit_switched, jobs=1)
     assert rep["exact"] and rep["ticks_mode_differs"] == 0
     # the alternatives (RANSAC among them) ran only on the frames detected while least
-    # squares drove the fix (those captured 4.0-5.5 s), as the recorded engine ran them
-    assert [t for t, fit, alt in detected if alt] == [t for t, fit, _ in detected if fit == "lsq"] \
-        == [4.0, 4.5, 5.0, 5.5]
+    # squares drove the fix (those captured 4.5-5.5 s), as the recorded engine ran them; the
+    # 4.0 s frame was detected by least squares once more, alone: the switch tried on it
+    assert [t for t, fit, alt in detected if alt] == [4.5, 5.0, 5.5]
+    assert [t for t, fit, _ in detected if fit == "lsq"] == [4.0, 4.5, 5.0, 5.5]
     fixes = rep["series"]["fixes_replayed"]
     assert len(fixes) >= 12 and all(f["accepted"] for f in fixes)
     # the sonar silent from 9.5 s: no fix after it in the recording, nor in the replay
