@@ -1304,6 +1304,14 @@ class WallEstimator:
         self.fixes_applied += 1
         return True
 
+    @property
+    def dvl_contradicted_t(self) -> float | None:
+        """The capture time, s, of the fix on which the sonar's word refused the DVL
+        (:meth:`_judge_dvl_by_fix`): every DVL sample refused since, until :meth:`reset` (the
+        operator's arm); None while the DVL is trusted."""
+        t = float(self._st[_DVL_AGAINST_T])
+        return t if t != 0.0 else None
+
     def judge_dvl(self, fix, variance: tuple[float, float] = DEFAULT_FIX_VARIANCE) -> None:
         """The sonar's word on the DVL from a good fix the gate refused for its innovation
         (not applied: the estimate does not restart on it; ``Engine._take_fix``), as

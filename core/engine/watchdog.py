@@ -40,10 +40,15 @@ def _is_link_key(key: str) -> bool:
 class Watchdog:
     """The engine's watchdog (a part of :class:`core.engine.Engine`)."""
 
-    def _nav_problem(self, t: float) -> str | None:
+    def _nav_problem(self, t: float, excused: tuple = ()) -> str | None:
+        """The first navigation device older than ``nav_stale_timeout_s`` (counted from
+        arming at the earliest), as the FAILSAFE's reason; the devices in ``excused`` not
+        judged (the arm's: a DVL whose samples only the sonar's verdict refuses)."""
         armed_t, limit = self._armed_t, self.config.nav_stale_timeout_s
         nav_t, alerted = self._nav_t, self._stale_alerted
         for dev in NAV_DEVICES:
+            if dev in excused:
+                continue
             last = nav_t.get(dev)
             ref = _age_from(last, armed_t)
             age = math.inf if ref is None else t - ref

@@ -1,0 +1,87 @@
+"""The operator's arm ends the sonar's verdict on the DVL (core.fusion's
+``WallEstimator._judge_dvl_by_fix``: every DVL sample refused "until the next arm").
+
+Campaign run #58 (``sonarservo campaign paper-waves --runs 1000 --seed 0 --duration 300
+--write-scenario 58``, waves and a 0.023 m/s current): the DVL unplugged 108.8-110.9 s. The
+dead reckoning holds the DVL's last velocity meanwhile, two fixes disagree with it the same way
+and the sonar's verdict refuses the DVL from 110.50 s; the navigation FAILSAFE keeps clear on
+the sonar. Before this: every re-arm was refused "cannot arm: navigation stale: dvl ... s old"
+(the samples the verdict refused, counted as the device's silence), while only an arm could end
+the verdict: FAILSAFE to the end of the run, 2.02 m off the wall.
+"""
+from __future__ import annotations
+
+import pytest
+
+from sim.experiments.run import run_scenario
+from sim.scenario import parse_scenario
+
+RUN_58 = """[run]
+duration_s = 130.0
+seed = 845153720
+settle_s = 40.0
+
+[setpoint]
+x_d = 2.5
+psi_d_deg = 0.0
+z_d = 0.75
+ydot_d = 0.025
+
+[gains]
+kx = 0.7
+kz = 0.5
+kpsi = 0.35
+ku = 20.0
+kv = 10.0
+kw = 20.0
+kr = 4.0
+ki_x = 2.0
+ki_y = 2.0
+ki_z = 3.0
+
+[initial]
+x = 3.3627
+psi_deg = 8.4453
+z = 0.3555
+
+[model]
+error = 0.2789
+
+[sonar]
+rate_hz = 2.0
+
+[waves]
+height_m = 0.2833
+period_s = 2.4696
+direction_deg = 9.7653
+reflection = 0.5081
+
+[current]
+speed_mps = 0.0232
+direction_deg = 282.2938
+
+[[faults]]
+kind = "unplugged"
+start_s = 108.8146
+duration_s = 2.1339
+rearm_after_s = 2.0
+device = "dvl"
+"""
+
+
+@pytest.fixture(scope="module")
+def run58():
+    return run_scenario(parse_scenario(RUN_58, "run58", "test"), keep_series=False,
+                        fidelity="fix")["summary"]
+
+
+def test_the_rearm_after_a_dvl_unplug_ends_the_sonars_verdict_and_the_flight_goes_on(run58):
+    modes = run58["mode_changes"]
+    (t_fs, _, why_fs), = [m for m in modes if m[1] == "FAILSAFE"]
+    assert 108.8 < t_fs < 111.0 and why_fs.startswith("link down: dvl (unplugged): keeping clear")
+    rearm = [m for m in modes if m[0] > t_fs and m[1] == "SEARCHING"]
+    assert rearm and rearm[0][2].startswith("armed by operator; the DVL taken again: the sonar's "
+                                            "verdict of 110.50 s against it ended by this arm")
+    assert rearm[0][0] < 115.0                     # the campaign's operator: 2 s after the fault
+    assert run58["final_mode"] == "SERVOING" and not run58["failed"]
+    assert run58["collisions"] == 0 and run58["closest_wall_m"] > 1.5
