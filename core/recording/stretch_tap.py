@@ -184,6 +184,21 @@ def _sample_fields(mem, b, row) -> int:  # pragma: no cover - compiled
 
 
 @njit(cache=True)
+def _place(mem, head, need, size, limit) -> int:  # pragma: no cover - compiled
+    """Where a record of ``need`` bytes goes in the ring (``mem`` as :func:`ring_rows_nb`'s, a
+    ring of ``size`` bytes, a power of two) written from byte ``head`` on: ``head`` itself, or
+    past a wrap mark at the ring's end when it would run past it (a record is never split);
+    -1 when it would reach past ``limit`` (the child's tail + ``size``: no room)."""
+    off = head & (size - 1)
+    skip = size - off if off + need > size else 0
+    if head + skip + need > limit:
+        return -1
+    if skip:
+        mem[_RING_AT8 + off // 8] = _WRAP
+    return head + skip
+
+
+@njit(cache=True)
 def ring_rows_nb(mem, head, limit, size, block, trows, i0, j, keys, nums, nfields, mode,
                  ekeys, armed, bare_first, out):  # pragma: no cover - compiled
     """The tap's ticks ``i0`` to ``j - 1`` into the ring (``mem``: the shared memory as
@@ -213,16 +228,12 @@ def ring_rows_nb(mem, head, limit, size, block, trows, i0, j, keys, nums, nfield
                 out[0], out[1], out[2], out[3] = i, head, 1, 0
                 return
         need = 8 * (_HEAD_N + nf)
-        off = head & mask
-        skip = size - off if off + need > size else 0
-        if head + skip + need > limit:
+        at = _place(mem, head, need, size, limit)
+        if at < 0:
             out[0], out[1], out[2], out[3] = i, head, 2, need
             return
-        if skip:
-            mem[_RING_AT8 + off // 8] = _WRAP
-            head += skip
-            off = 0
-        b = _RING_AT8 + off // 8
+        head = at
+        b = _RING_AT8 + (head & mask) // 8
         t = r[T_T]
         mem[b] = _TICK
         mem[b + 1] = t
@@ -258,16 +269,12 @@ def ring_poll_nb(mem, head, limit, size, rows, m, num, nfields, t, armed, out): 
     path's ``ProcessRecorder._ring_poll`` packs it, a wrap mark where it would run past the
     ring's end. ``out`` = (1 written or 0 no room, the head, its record's bytes)."""
     need = 8 * (4 + nfields)
-    off = head & (size - 1)
-    skip = size - off if off + need > size else 0
-    if head + skip + need > limit:
+    at = _place(mem, head, need, size, limit)
+    if at < 0:
         out[0], out[1], out[2] = 0, head, need
         return
-    if skip:
-        mem[_RING_AT8 + off // 8] = _WRAP
-        head += skip
-        off = 0
-    b = _RING_AT8 + off // 8
+    head = at
+    b = _RING_AT8 + (head & (size - 1)) // 8
     mem[b], mem[b + 1], mem[b + 2], mem[b + 3] = _POLL, num, t, armed
     c = b + 4
     for q in range(m):
