@@ -133,3 +133,40 @@ def fly_armed(sim, link, cfg, duration_s: float, actions: tuple = ()) -> dict:
     run_lockstep(eng, link, duration_s - t0, on_tick)
     return {"engine": eng, "modes": log.modes, "alerts": log.alerts, "acted": acted,
             "closest_m": closest[0], "contacts": len(sim.contacts)}
+
+
+def recorded_with_a_stopped_child(path):
+    """paper-waves seed 2 (its waves on the vehicle) on an engine recorded by a
+    :class:`core.recording.process.ProcessRecorder` to ``path``, armed, its child stopped
+    (SIGSTOP) once it has opened the file: the loop's waits on a child that takes nothing.
+    Returns ``(recorder, engine, link)``; the caller closes the recorder."""
+    import os
+    import signal
+
+    from core.engine import Engine
+    from core.recording.process import ProcessRecorder
+    from sim.scenario import build, load_scenario
+
+    rec = ProcessRecorder(path)
+    _, link, cfg = build(load_scenario("paper-waves"), 2)
+    eng = Engine(rec.tap(link), cfg, recorder=rec)
+    rec.attach(eng, {"scenario": "paper-waves", "seed": 2})
+    eng.command({"op": "arm"})
+    assert rec.ready.wait(30.0)   # the child has opened the file: it is stopped writing
+    os.kill(rec._proc.pid, signal.SIGSTOP)
+    return rec, eng, link
+
+
+def unrecorded_paper_waves(duration_s: float):
+    """The same paper-waves seed 2 flight as :func:`recorded_with_a_stopped_child`'s,
+    unrecorded, armed at 0 s and flown ``duration_s`` in lockstep: the engine, whose mode and
+    thrust a recorded run must match."""
+    from core.clock import run_lockstep
+    from core.engine import Engine
+    from sim.scenario import build, load_scenario
+
+    _, link, cfg = build(load_scenario("paper-waves"), 2)
+    alone = Engine(link, cfg)
+    alone.command({"op": "arm"})
+    run_lockstep(alone, link, duration_s)
+    return alone

@@ -13,60 +13,13 @@ from __future__ import annotations
 
 import pytest
 
+from sim.experiments.campaign import run_text
 from sim.experiments.run import run_scenario
-from sim.scenario import parse_scenario
+from sim.scenario import PAPER_WAVES, parse_scenario
 
-RUN_58 = """[run]
-duration_s = 130.0
-seed = 845153720
-settle_s = 40.0
-
-[setpoint]
-x_d = 2.5
-psi_d_deg = 0.0
-z_d = 0.75
-ydot_d = 0.025
-
-[gains]
-kx = 0.7
-kz = 0.5
-kpsi = 0.35
-ku = 20.0
-kv = 10.0
-kw = 20.0
-kr = 4.0
-ki_x = 2.0
-ki_y = 2.0
-ki_z = 3.0
-
-[initial]
-x = 3.3627
-psi_deg = 8.4453
-z = 0.3555
-
-[model]
-error = 0.2789
-
-[sonar]
-rate_hz = 2.0
-
-[waves]
-height_m = 0.2833
-period_s = 2.4696
-direction_deg = 9.7653
-reflection = 0.5081
-
-[current]
-speed_mps = 0.0232
-direction_deg = 282.2938
-
-[[faults]]
-kind = "unplugged"
-start_s = 108.8146
-duration_s = 2.1339
-rearm_after_s = 2.0
-device = "dvl"
-"""
+#: the campaign's run #58 (its own draws, by the campaign's own writer), flown for 130 s
+RUN_58 = run_text(PAPER_WAVES, "paper-waves", 0, 58, 300.0).replace(
+    "duration_s = 300.0", "duration_s = 130.0", 1)
 
 
 @pytest.fixture(scope="module")

@@ -6,15 +6,13 @@ flies on as an unrecorded one, and the close kills the child (tests/test_recordi
 has the child that dies)."""
 from __future__ import annotations
 
-import os
 import signal
 
 import pytest
 
 from core.clock import run_lockstep
-from core.engine import Engine
 from core.recording import process as P
-from sim.scenario import build, load_scenario
+from helpers import recorded_with_a_stopped_child, unrecorded_paper_waves
 
 
 @pytest.mark.parametrize("full", ["ring", "pipe"])
@@ -32,21 +30,12 @@ def test_a_recorder_child_that_stops_taking_anything_stops_the_recording_not_the
         monkeypatch.setattr(P, "RING_BYTES", 512 << 10)
     else:
         monkeypatch.setattr(P, "PIPE_BYTES", 4096)
-    rec = P.ProcessRecorder(tmp_path / "stuck.mcap")
+    rec, eng, link = recorded_with_a_stopped_child(tmp_path / "stuck.mcap")
     try:
-        sim, link, cfg = build(load_scenario("paper-waves"), 2)
-        eng = Engine(rec.tap(link), cfg, recorder=rec)
-        rec.attach(eng, {"scenario": "paper-waves", "seed": 2})
-        eng.command({"op": "arm"})
-        assert rec.ready.wait(30.0)   # the child has opened the file: it is stopped writing
-        os.kill(rec._proc.pid, signal.SIGSTOP)
         run_lockstep(eng, link, 6.0)
         assert eng.t == pytest.approx(6.0, abs=0.05)
         assert (rec.ring_waits > 0) == (full == "ring")
-        sim2, link2, cfg2 = build(load_scenario("paper-waves"), 2)
-        alone = Engine(link2, cfg2)
-        alone.command({"op": "arm"})
-        run_lockstep(alone, link2, 6.0)
+        alone = unrecorded_paper_waves(6.0)
         assert eng.mode == alone.mode and eng.tau.tolist() == alone.tau.tolist() and any(eng.tau)
         assert rec.failure is not None
         assert rec.failure.startswith("recording stopped: the recorder process took nothing for 0.5 s")

@@ -279,15 +279,9 @@ def test_a_recorder_child_that_dies_while_the_loop_waits_on_it_stops_the_recordi
     import signal
     import threading
     from core.recording import process as P
-    from helpers import wait_for
+    from helpers import recorded_with_a_stopped_child, unrecorded_paper_waves, wait_for
     monkeypatch.setattr(P, "RING_BYTES", 512 << 10)
-    rec = ProcessRecorder(tmp_path / "dead.mcap")
-    sim, link, cfg = build(load_scenario("paper-waves"), 2)
-    eng = Engine(rec.tap(link), cfg, recorder=rec)
-    rec.attach(eng, {"scenario": "paper-waves", "seed": 2})
-    eng.command({"op": "arm"})
-    assert rec.ready.wait(30.0)   # the child has opened the file: it is stopped writing
-    os.kill(rec._proc.pid, signal.SIGSTOP)
+    rec, eng, link = recorded_with_a_stopped_child(tmp_path / "dead.mcap")
 
     def kill_once_waited() -> None:   # the loop is waiting for the stopped child's room
         if wait_for(lambda: rec.ring_waits > 0, 60.0):
@@ -299,10 +293,7 @@ def test_a_recorder_child_that_dies_while_the_loop_waits_on_it_stops_the_recordi
     assert rec.ring_waits > 0
     assert eng.t == pytest.approx(6.0, abs=0.05)
     # the loop flies on as an unrecorded one does: the same mode and thrust, to the bit
-    sim2, link2, cfg2 = build(load_scenario("paper-waves"), 2)
-    alone = Engine(link2, cfg2)
-    alone.command({"op": "arm"})
-    run_lockstep(alone, link2, 6.0)
+    alone = unrecorded_paper_waves(6.0)
     assert eng.mode == alone.mode and eng.tau.tolist() == alone.tau.tolist() and any(eng.tau)
     assert wait_for(lambda: rec.failure is not None, 30.0)
     assert rec.failure.startswith("recording stopped: the recorder process exited")
