@@ -33,6 +33,15 @@ no child working beside it: the loop's own cost, apart from what the child's wor
 DIR's (another checkout: its ``core`` and ``sim``, this script) alternated, so that both see
 the same minutes; reported per tree as above, and the median of this tree's paired loop ratio
 over DIR's taken in the same round.
+
+``--process`` runs whole processes instead, as a user's ``sonarservo run --record`` is one:
+fresh ``sonarservo run paper-calm --seed N --duration D --json F [--record G]`` processes
+(:func:`process_runs`; the CLI's own ``main``, started by a two-line launcher, :data:`LAUNCH`,
+which only notes the monotonic clock when the loop (``sim.stretch.run_lockstep``) returns),
+alternated unrecorded / recorded, a pair a round. Per process: its wall from its start to its
+exit (the recording finished, the JSON written), the run's own ``realtime_factor`` (the loop's
+wall) and the time from the loop's end to the process's exit. Reported: medians and the paired
+ratios recorded / unrecorded.
 """
 from __future__ import annotations
 
@@ -162,6 +171,92 @@ def messages(sc, seed: int, duration: float = 10.0) -> None:
         print(f"  {tp:32s} {v / duration * 1e3:6.2f} ms  ({parts})")
 
 
+#: ``--process``'s launcher (``python -c``, argv[1:] the CLI's): ``sonarservo``'s own ``main``, the
+#: loop's end (``sim.stretch.run_lockstep`` returning, its ``time.monotonic``, the clock every
+#: process of the machine shares) written to the file ``$BENCH_LOOP_END``. The CLI's order is
+#: kept: a recorded run's child started (``prestart``) before ``sim`` is imported, so the hook
+#: is put in as ``sim.experiments.run`` is imported, whenever the CLI does it
+LAUNCH = """
+import os, sys, time, importlib.abc
+class Hook(importlib.abc.MetaPathFinder):
+    def find_spec(self, name, path=None, target=None):
+        if name != "sim.experiments.run":
+            return None
+        sys.meta_path.remove(self)
+        import importlib.util
+        spec = importlib.util.find_spec(name)
+        exec_module = spec.loader.exec_module
+        def run(module):
+            exec_module(module)
+            loop = module.run_lockstep
+            def timed(*a, **kw):
+                try:
+                    return loop(*a, **kw)
+                finally:
+                    with open(os.environ["BENCH_LOOP_END"], "w") as fh:
+                        fh.write(repr(time.monotonic()))
+            module.run_lockstep = timed
+        spec.loader.exec_module = run
+        return spec
+sys.meta_path.insert(0, Hook())
+from sonarservo.cli import main
+sys.argv[0] = "sonarservo"
+raise SystemExit(main())
+"""
+
+
+def process_run(root: str, seed: int, duration: float, record: bool, tmp: str) -> tuple:
+    """One fresh ``sonarservo run paper-calm`` process of the tree ``root`` (:data:`LAUNCH`).
+    Returns its wall from start to exit, the run's ``realtime_factor``, the time from the loop's
+    end to the exit (s) and the recording's bytes (0 unrecorded)."""
+    js, mark, mc = (os.path.join(tmp, n) for n in ("run.json", "loop-end", "run.mcap"))
+    for f in (js, mark, mc):
+        if os.path.exists(f):
+            os.unlink(f)
+    argv = [sys.executable, "-c", LAUNCH, "run", "paper-calm", "--seed", str(seed), "--duration",
+            str(duration), "--json", js, *(["--record", mc] if record else [])]
+    env = dict(os.environ, PYTHONPATH=root, BENCH_LOOP_END=mark)
+    t0 = time.monotonic()
+    subprocess.run(argv, cwd=root, env=env, check=True, stdout=subprocess.DEVNULL)
+    t1 = time.monotonic()
+    with open(js, encoding="utf-8") as fh:
+        rtf = json.load(fh)["realtime_factor"]
+    with open(mark, encoding="utf-8") as fh:
+        end = float(fh.read())
+    return t1 - t0, rtf, t1 - end, os.path.getsize(mc) if record else 0
+
+
+def process_runs(args: argparse.Namespace) -> int:
+    """``--process``: whole processes, unrecorded and recorded alternated (module docstring)."""
+    med = statistics.median
+    tmp = tempfile.mkdtemp(prefix="bench-record-process-")
+    res: dict = {"off": [], "on": []}
+    loads = [os.getloadavg()[0]]
+    size = 0
+    for r in range(args.repeats):
+        for mode in (("off", "on") if r % 2 == 0 else ("on", "off")):
+            wall, rtf, tail, b = process_run(_ROOT, args.seed, args.duration, mode == "on", tmp)
+            size = b or size
+            res[mode].append((wall, rtf, tail))
+            print(f"repeat {r} {mode:>3}: process wall {wall:.3f} s, the loop {rtf:.0f}x real time "
+                  f"({args.duration / rtf:.3f} s), loop's end to exit {tail * 1e3:.0f} ms; load "
+                  f"{os.getloadavg()[0]:.2f}", flush=True)
+        loads.append(os.getloadavg()[0])
+    print(f"sonarservo run paper-calm --seed {args.seed} --duration {args.duration:g} [--record], "
+          f"{args.repeats} pairs of fresh processes; load average {min(loads):.2f}-{max(loads):.2f} "
+          f"on {os.cpu_count()} CPUs; file {size / 1e6:.1f} MB")
+    rows = {m: [(w, rtf, args.duration / rtf, tail) for w, rtf, tail in runs] for m, runs in res.items()}
+    for k, what, fmt in ((0, "process wall", "{:.3f} s"), (1, "loop realtime_factor", "{:.0f}x"),
+                         (2, "loop's wall", "{:.3f} s"), (3, "loop's end to exit", "{:.3f} s")):
+        off, on = med(x[k] for x in rows["off"]), med(x[k] for x in rows["on"])
+        paired = [b[k] / a[k] for a, b in zip(rows["off"], rows["on"])]
+        print(f"  {what:22s} off {fmt.format(off)}  on {fmt.format(on)}  paired on / off: median "
+              f"{med(paired):.3f} ({' '.join(f'{x:.3f}' for x in paired)})")
+    if args.json:
+        print(json.dumps({"res": res, "loads": loads, "bytes": size}))
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--repeats", type=int, default=5, help="pairs of runs")
@@ -172,9 +267,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--idle-child", action="store_true",
                     help="also runs recorded with a child that writes nothing (the loop's side alone)")
     ap.add_argument("--compare-tree", metavar="DIR", help="also DIR's tree, pairs alternated in fresh processes")
+    ap.add_argument("--process", action="store_true",
+                    help="whole `sonarservo run` processes instead, unrecorded and recorded alternated")
     ap.add_argument("--root", metavar="DIR", help=argparse.SUPPRESS)
     ap.add_argument("--json", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
+    if args.process:
+        return process_runs(args)
     if args.compare_tree:
         return compare(args)
     if args.messages:
