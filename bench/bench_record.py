@@ -32,8 +32,8 @@ where the loop wrote them before each message (not timed), the items, ``feed`` a
 ``_after_batch`` as ``_child`` calls them, to a real file) in a fresh
 process of this tree and of ``--compare-tree DIR``'s (another checkout's ``core``),
 alternated; CPU time of that thread (``time.thread_time``), ms per simulated second, and the
-child's imports (its start-up: ``python -S`` of what the child imports, as the recorder starts
-it) measured apart. The files are then compared message for
+child's start-up measured apart (:data:`_STARTUP`: a recorder's child as ``sonarservo run
+--record`` starts it, its CPU to open and finish an empty file). The files are then compared message for
 message (topic, log and publish time, sequence, data; the recorder's own status rows, whose
 counters and wall time differ from run to run, by count) and read back by the ``mcap``
 package's reader. ``--profile`` feeds the stream once under cProfile (thread time) in this
@@ -216,6 +216,8 @@ def feed(stream: str, out: str) -> dict:
         at += 24 + n + k
     first = pickle.loads(frames[0][0])
     frame_every, max_frames, flush_s, size = first[1], first[2], first[3], first[-1]
+    from core.recording import writer
+    writer._SONARSERVO_VERSION = first[4]   # handed over, as the child has it (_child)
     fd, mm = P._shared_ring(size)
     c0 = time.thread_time()
     copying = 0.0
@@ -345,11 +347,9 @@ def child(a: argparse.Namespace) -> int:
             if name in files:
                 os.unlink(out)   # the first file of each tree is kept, for the comparison
             files.setdefault(name, out)
-            t0 = os.times()
-            subprocess.run([sys.executable, "-S", "-c", _child_imports(trees[name])], check=True, cwd=trees[name],
-                           env=dict(os.environ, PYTHONPATH=P._child_path(trees[name])))
-            t1 = os.times()
-            starts[name].append(t1.children_user + t1.children_system - t0.children_user - t0.children_system)
+            res = subprocess.run([sys.executable, "-c", _STARTUP], capture_output=True, text=True,
+                                 check=True, cwd=trees[name], env=env)
+            starts[name].append(float(res.stdout.strip().splitlines()[-1]))
             print(f"round {r} {name}: child {one['cpu'] / d * 1e3:.2f} ms CPU per simulated s, "
                   f"start-up {starts[name][-1] * 1e3:.0f} ms, {one['messages']} messages, "
                   f"{one['bytes'] / 1e6:.2f} MB; load {os.getloadavg()[0]:.2f}", flush=True)
@@ -359,7 +359,7 @@ def child(a: argparse.Namespace) -> int:
     for name, tree in trees.items():
         c = [x["cpu"] / d * 1e3 for x in got[name]]
         print(f"{name} ({tree}): child {med(c):.2f} ms CPU per simulated s (median of {len(c)}: "
-              f"{' '.join(f'{x:.2f}' for x in c)}); its imports {med(starts[name]) * 1e3:.0f} ms once "
+              f"{' '.join(f'{x:.2f}' for x in c)}); its start-up {med(starts[name]) * 1e3:.0f} ms once "
               f"({med(starts[name]) / d * 1e3:.2f} ms per simulated s of this run); "
               f"file {got[name][0]['bytes'] / 1e6:.2f} MB")
     if "other" in trees:
@@ -379,15 +379,20 @@ def child(a: argparse.Namespace) -> int:
     return 0
 
 
-def _child_imports(tree: str) -> str:
-    """The code of the child's start-up in ``tree`` (``python -S -c``, its ``PYTHONPATH`` as the
-    parent gives it: ``process._child_path``): what ``process._BOOT`` imports where the tree
-    has it, else ``import core.recording.process`` (a tree from before it)."""
-    import core.recording.process as P
-    src = Path(tree, "core", "recording", "process.py").read_text()
-    if "_BOOT = " not in src:
-        return "import core.recording.process"
-    return P._BOOT.format(core=os.path.join(tree, "core")).replace("; _child_main()", "")
+#: the child's start-up as ``sonarservo run --record`` has it, in a fresh process of a tree: the
+#: child started ahead (``prestart``, where the tree has it) once ``core.recording.process`` is
+#: imported, a recorder opened that takes it, its "ready" waited for, closed; the child's CPU
+#: (its start-up, the file opened, an empty recording finished: ``child_cpu_s``, from
+#: ``os.wait4``), s
+_STARTUP = """
+import os, tempfile
+import core.recording.process as P
+getattr(P, "prestart", lambda: None)()
+rec = P.ProcessRecorder(os.path.join(tempfile.mkdtemp(prefix="bench-record-start-"), "s.mcap"))
+rec.ready.wait(60)
+rec.close()
+print(rec.child_cpu_s)
+"""
 
 
 def _child(a: argparse.Namespace) -> int:

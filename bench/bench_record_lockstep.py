@@ -93,6 +93,8 @@ while fin.read(1 << 20):
 def _idle_child():
     """The recorder's child replaced by :data:`IDLE_CHILD` (``--idle-child``). Returns the undo."""
     popen = subprocess.Popen
+    fork = getattr(P, "FORK", False)
+    P.FORK = False   # (the child started, not forked: its code replaced here)
 
     def spawn(argv, *a, **kw):
         if len(argv) == 5 and argv[3] == P._BOOT.format(core=os.path.join(_ROOT, "core")):
@@ -102,6 +104,7 @@ def _idle_child():
 
     def undo():
         subprocess.Popen = popen
+        P.FORK = fork
     return undo
 
 
@@ -199,23 +202,27 @@ class Hook(importlib.abc.MetaPathFinder):
         spec.loader.exec_module = run
         return spec
 sys.meta_path.insert(0, Hook())
+if os.environ.get("BENCH_SPAWN"):   # --spawn's runs: the recorder's child started, not forked
+    import core.recording.process
+    core.recording.process.FORK = False
 from sonarservo.cli import main
 sys.argv[0] = "sonarservo"
 raise SystemExit(main())
 """
 
 
-def process_run(root: str, seed: int, duration: float, record: bool, tmp: str) -> tuple:
-    """One fresh ``sonarservo run paper-calm`` process of the tree ``root`` (:data:`LAUNCH`).
-    Returns its wall from start to exit, the run's ``realtime_factor``, the time from the loop's
-    end to the exit (s) and the recording's bytes (0 unrecorded)."""
+def process_run(root: str, seed: int, duration: float, record: bool, tmp: str, spawn: bool = False) -> tuple:
+    """One fresh ``sonarservo run paper-calm`` process of the tree ``root`` (:data:`LAUNCH`;
+    ``spawn``: its recorder's child started, not forked). Returns its wall from start to exit,
+    the run's ``realtime_factor``, the time from the loop's end to the exit (s) and the
+    recording's bytes (0 unrecorded)."""
     js, mark, mc = (os.path.join(tmp, n) for n in ("run.json", "loop-end", "run.mcap"))
     for f in (js, mark, mc):
         if os.path.exists(f):
             os.unlink(f)
     argv = [sys.executable, "-c", LAUNCH, "run", "paper-calm", "--seed", str(seed), "--duration",
             str(duration), "--json", js, *(["--record", mc] if record else [])]
-    env = dict(os.environ, PYTHONPATH=root, BENCH_LOOP_END=mark)
+    env = dict(os.environ, PYTHONPATH=root, BENCH_LOOP_END=mark, **({"BENCH_SPAWN": "1"} if spawn else {}))
     t0 = time.monotonic()
     subprocess.run(argv, cwd=root, env=env, check=True, stdout=subprocess.DEVNULL)
     t1 = time.monotonic()
@@ -230,12 +237,14 @@ def process_runs(args: argparse.Namespace) -> int:
     """``--process``: whole processes, unrecorded and recorded alternated (module docstring)."""
     med = statistics.median
     tmp = tempfile.mkdtemp(prefix="bench-record-process-")
-    res: dict = {"off": [], "on": []}
+    modes = ("off", "on", *(("spawn",) if args.spawn else ()))
+    res: dict = {m: [] for m in modes}
     loads = [os.getloadavg()[0]]
     size = 0
     for r in range(args.repeats):
-        for mode in (("off", "on") if r % 2 == 0 else ("on", "off")):
-            wall, rtf, tail, b = process_run(_ROOT, args.seed, args.duration, mode == "on", tmp)
+        for mode in (modes if r % 2 == 0 else modes[::-1]):
+            wall, rtf, tail, b = process_run(_ROOT, args.seed, args.duration, mode != "off", tmp,
+                                             spawn=mode == "spawn")
             size = b or size
             res[mode].append((wall, rtf, tail))
             print(f"repeat {r} {mode:>3}: process wall {wall:.3f} s, the loop {rtf:.0f}x real time "
@@ -246,12 +255,15 @@ def process_runs(args: argparse.Namespace) -> int:
           f"{args.repeats} pairs of fresh processes; load average {min(loads):.2f}-{max(loads):.2f} "
           f"on {os.cpu_count()} CPUs; file {size / 1e6:.1f} MB")
     rows = {m: [(w, rtf, args.duration / rtf, tail) for w, rtf, tail in runs] for m, runs in res.items()}
-    for k, what, fmt in ((0, "process wall", "{:.3f} s"), (1, "loop realtime_factor", "{:.0f}x"),
-                         (2, "loop's wall", "{:.3f} s"), (3, "loop's end to exit", "{:.3f} s")):
-        off, on = med(x[k] for x in rows["off"]), med(x[k] for x in rows["on"])
-        paired = [b[k] / a[k] for a, b in zip(rows["off"], rows["on"])]
-        print(f"  {what:22s} off {fmt.format(off)}  on {fmt.format(on)}  paired on / off: median "
-              f"{med(paired):.3f} ({' '.join(f'{x:.3f}' for x in paired)})")
+    for mode in modes[1:]:
+        if len(modes) > 2:
+            print(f" recorded, the child {'started' if mode == 'spawn' else 'as the tree has it'}:")
+        for k, what, fmt in ((0, "process wall", "{:.3f} s"), (1, "loop realtime_factor", "{:.0f}x"),
+                             (2, "loop's wall", "{:.3f} s"), (3, "loop's end to exit", "{:.3f} s")):
+            off, on = med(x[k] for x in rows["off"]), med(x[k] for x in rows[mode])
+            paired = [b[k] / a[k] for a, b in zip(rows["off"], rows[mode])]
+            print(f"  {what:22s} off {fmt.format(off)}  on {fmt.format(on)}  paired on / off: median "
+                  f"{med(paired):.3f} ({' '.join(f'{x:.3f}' for x in paired)})")
     if args.json:
         print(json.dumps({"res": res, "loads": loads, "bytes": size}))
     return 0
@@ -269,6 +281,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--compare-tree", metavar="DIR", help="also DIR's tree, pairs alternated in fresh processes")
     ap.add_argument("--process", action="store_true",
                     help="whole `sonarservo run` processes instead, unrecorded and recorded alternated")
+    ap.add_argument("--spawn", action="store_true",
+                    help="--process: also runs whose recorder's child is started, not forked")
     ap.add_argument("--root", metavar="DIR", help=argparse.SUPPRESS)
     ap.add_argument("--json", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)

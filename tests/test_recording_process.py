@@ -72,14 +72,21 @@ def test_the_process_recorder_writes_what_the_writer_thread_writes(tmp_path):
 
 def test_a_ring_smaller_than_the_run_makes_the_loop_wait_and_loses_nothing(tmp_path, monkeypatch):
     """The ticks', polls' and frames' numbers go through a ring of 512 kB (some 2.5 s of the
-    run): the loop goes round it several times and waits for the child to read it; the file is
-    the writer thread's all the same, message for message."""
+    run): the loop goes round it several times and waits for the child to read it (the child
+    stopped until the loop first waits: one ready at once keeps pace); the file is the writer
+    thread's all the same, message for message."""
+    import os
+    import signal
+    import threading
     from core.recording import process as P
+    from helpers import wait_for
     monkeypatch.setattr(P, "RING_BYTES", 512 << 10)
     thread_rec = McapRecorder(tmp_path / "thread.mcap", lossless=True)
     thread_rec.png_images = False
     _record(thread_rec, 3.0)
     proc = ProcessRecorder(tmp_path / "process.mcap")
+    assert proc.ready.wait(30.0)
+    os.kill(proc._proc.pid, signal.SIGSTOP)
     heads = []
     room = proc._room
 
@@ -87,7 +94,14 @@ def test_a_ring_smaller_than_the_run_makes_the_loop_wait_and_loses_nothing(tmp_p
         heads.append(proc._head)
         return room(need)
     monkeypatch.setattr(proc, "_room", noted)
+
+    def go_on_once_waited() -> None:
+        wait_for(lambda: proc.ring_waits > 0, 60.0)
+        os.kill(proc._proc.pid, signal.SIGCONT)
+    waker = threading.Thread(target=go_on_once_waited, daemon=True)
+    waker.start()
     _record(proc, 3.0)
+    waker.join(60.0)
     assert max(heads) > P.RING_BYTES and proc.ring_waits > 0   # round it, and waited
     thread, meta_t = _messages(tmp_path / "thread.mcap")
     process, meta_p = _messages(tmp_path / "process.mcap")
@@ -233,6 +247,39 @@ def test_a_child_started_ahead_is_taken_by_the_recorder_and_one_never_taken_ends
     left.sock.close()
     left.proc.stdout.close()
     assert list(tmp_path.iterdir()) == [tmp_path / "ahead.mcap"]
+
+
+def test_a_forked_child_holds_none_of_its_parents_files_and_writes_what_a_started_one_writes(
+        tmp_path, monkeypatch):
+    """The recorder's child forked from this process (Linux: ``process.FORK``) keeps none of
+    the fds it inherited but its pipes and socket (a pipe of this process' whose write end is
+    closed here reads its end though the child lives) and writes the file a started child
+    (``python -S -c _BOOT``, ``FORK`` False) writes, message for message but for the wall clock."""
+    import os
+    import select
+    import sys
+    from core.recording import process
+    if not sys.platform.startswith("linux"):
+        pytest.skip("the child is forked on Linux only")
+    r, w = os.pipe()
+    try:
+        forked = ProcessRecorder(tmp_path / "forked.mcap")
+        assert isinstance(forked._proc, process._Forked) and forked._proc.poll() is None
+        os.close(w)
+        w = -1
+        assert select.select([r], [], [], 60.0)[0] and os.read(r, 1) == b""   # no copy left open
+    finally:
+        os.close(r)
+        if w >= 0:
+            os.close(w)
+    _record(forked, 1.0)
+    assert forked._proc.returncode == 0 and forked.child_cpu_s > 0.0
+    monkeypatch.setattr(process, "FORK", False)
+    started = ProcessRecorder(tmp_path / "started.mcap")
+    assert not isinstance(started._proc, process._Forked)
+    _record(started, 1.0)
+    assert started._proc.returncode == 0
+    assert _messages(tmp_path / "forked.mcap") == _messages(tmp_path / "started.mcap")
 
 
 def test_a_parent_that_dies_mid_run_leaves_a_finished_file(tmp_path):

@@ -62,12 +62,12 @@ def test_a_ticks_cdr_reads_back_as_its_record_made_json_safe():
     """4000 rows (signed zeros, subnormals, 3e300, NaN and infinities, no estimate, errors None,
     names holding a format's marks): the tick's CDR read back is its record as strict JSON
     gives it (json.dumps of it made JSON-safe, loaded), NaN and infinities None."""
-    rnd, r = random.Random(25), _reader()
+    rnd = random.Random(25)
     nulls = 0
     for i in range(4000):
         v = _row(rnd, mode=(0, 2, 4)[i % 3], keys=(1, 3, 5)[i // 3 % 3], finite=i % 2 == 0)
         want = json.loads(json.dumps(jsonable(_record(v)), allow_nan=False))
-        got = cdr.tick_from_cdr(r._tick_bytes(v))
+        got = cdr.tick_from_cdr(_expected(v))
         assert got == want, v
         assert list(got) == list(want) and list(got["errors"]) == list(want["errors"])
         nulls += None in got["tau"]
@@ -141,10 +141,11 @@ class _Taken:
 
 
 def test_a_tick_row_with_its_poll_read_from_the_ring_gives_its_parts_messages():
-    """Ticks with their polls in a ring (finite and not, four sample layouts, modes and errors'
-    keys whose names hold marks): what ``read`` writes, a row's poll and tick in one pack,
-    is topic for topic, time for time and byte for byte the poll's messages from its samples
-    (``item_messages``) and the tick's CDR of its record (``cdr.tick_cdr``)."""
+    """Ticks with their polls in a ring, and ticks without one (finite and not, NaNs of either
+    sign among them, four sample layouts, modes and errors' keys whose names hold marks): what
+    ``read`` writes, a row's poll and tick in one pack, is topic for topic, time for time and
+    byte for byte the poll's messages from its samples (``item_messages``) and the tick's CDR
+    of its record (``cdr.tick_cdr``)."""
     import struct
     from core import messages as M
     from core.recording import schemas as S
@@ -156,11 +157,19 @@ def test_a_tick_row_with_its_poll_read_from_the_ring_gives_its_parts_messages():
             11: (M.GyroSample, M.GyroSample), 12: (M.DepthSample,), 13: (M.AttitudeSample, M.GyroSample)}
     r.names.update(sigs)
     rnd, records, want, counts = random.Random(17), [], [], []
-    for i in range(800):
-        sig = 10 + i % 4
+    for i in range(1000):
+        sig = 10 + i % 5 if i % 5 != 4 else -1   # (-1: a tick without its poll)
         finite = i % 7 != 0
-        mode, keys = ((0, 1), (2, 3), (4, 1), (0, 5))[i // 4 % 4]
+        mode, keys = ((0, 1), (2, 3), (4, 1), (0, 5))[i // 5 % 4]
         v = list(_row(rnd, mode=mode, keys=keys, finite=finite or rnd.random() < 0.5))
+        if not finite:   # a NaN of the other sign among the estimate's, tau's and errors' values
+            for j in rnd.sample(range(10, 32), 3):
+                v[j] = -math.nan
+        if sig < 0:
+            records.append(_TICK_HEAD.pack(*v))
+            want.append((S.TICK_TOPIC, S.TICK_CDR.title, repr(v[1]), _expected(tuple(v))))
+            counts.append(1)
+            continue
         samples, prow = _poll_row(rnd, sigs[sig], finite=finite)
         pt, armed = rnd.uniform(0.0, 300.0), rnd.random() < 0.5
         v[33:36] = [float(sig), pt, 1.0 if armed else 0.0]
@@ -174,4 +183,4 @@ def test_a_tick_row_with_its_poll_read_from_the_ring_gives_its_parts_messages():
     R.read(r, len(ring))
     assert r.rec.got == want
     assert r.rec.counts == counts
-    assert len(r._rows) >= 8   # a layout a key (mode, errors' keys, estimate, Nones, classes, counts)
+    assert len(r._rows) >= 10   # a layout a key (mode, errors' keys, estimate, Nones, classes, counts)

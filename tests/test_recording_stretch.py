@@ -69,13 +69,27 @@ def _messages(path) -> list:
 
 
 def _fly(path, stretch: bool, monkeypatch=None, ring_bytes: int | None = None) -> tuple:
-    """The recorded run; its summary and the recorder's counters at its end."""
+    """The recorded run; its summary and the recorder's counters at its end. With a ring of
+    ``ring_bytes``, the child stopped once ready until the loop first waits for its room (a
+    child ready at once keeps pace with the loop even through a small ring)."""
+    import os
+    import signal
+    import threading
+    from helpers import wait_for
     made = []
     init = P.ProcessRecorder.__init__
 
     def keep(self, *a, **kw):
         init(self, *a, **kw)
         made.append(self)
+        if ring_bytes is not None:
+            assert self.ready.wait(30.0)
+            os.kill(self._proc.pid, signal.SIGSTOP)
+
+            def go_on_once_waited() -> None:
+                wait_for(lambda: self.ring_waits > 0, 120.0)
+                os.kill(self._proc.pid, signal.SIGCONT)
+            threading.Thread(target=go_on_once_waited, daemon=True).start()
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(P.ProcessRecorder, "__init__", keep)
         if ring_bytes is not None:

@@ -6,7 +6,8 @@ writer thread of :class:`core.recording.writer.McapRecorder` takes every microse
 recorded run took twice as long. :class:`ProcessRecorder` keeps the loop's side of the
 recorder (the :class:`core.recording.EngineRecorder` interface, the link tap, every Nth frame,
 the configuration records) and hands the items to a child process (:func:`_child_main`,
-started by ``python -S -c`` of ``_BOOT``; by :func:`prestart` ahead of the run's set-up where
+forked from the loop's process on Linux, else started by ``python -S -c`` of ``_BOOT``:
+:class:`_Child`; by :func:`prestart` ahead of the run's set-up where
 the caller asks, ``sonarservo run --record`` first thing, so that its imports are done by the
 first tick) in which an ordinary lossless :class:`McapRecorder` writes them: the same items in
 the same order, so the file is the one the thread would write
@@ -17,11 +18,11 @@ Two ways to the child. **The ring**: memory both processes map (``RING_BYTES``, 
 and the errors' keys as numbers of a small table of names, the samples' counts, the
 estimate's fields, tau, the errors, which of them are None) together with the numbers of the
 poll before it (each gyro, attitude, DVL and depth sample's fields, the classes as a name),
-and each sonar frame's pixels. No Python object is pickled for them: the child rebuilds the
-tick's record (:func:`core.recording.base.tick_record` and ``estimate_record``, the rules'
-one home, which the engine's own records use) and the samples (their classes' slots) from
-the numbers. The loop keeps what it is handed as it is (the tap's poll one append of the
-link's list, its armed and time; a tick its parts; a fix the fix) until ``HAND_OVER_TICKS``
+and each sonar frame's pixels. No Python object is pickled for them: the child writes the
+tick's and the samples' CDR messages from the numbers, the bytes ``cdr.tick_cdr`` writes of
+the tick's record (:func:`core.recording.base.tick_record` and ``estimate_record``, the
+rules' one home, which the engine's own records use) and ``cdr.sample_cdr`` of the samples.
+The loop keeps what it is handed as it is (the tap's poll one append of the link's list, its armed and time; a tick its parts; a fix the fix) until ``HAND_OVER_TICKS``
 ticks (or ``HAND_OVER_S`` of wall time) have gathered, and sorts and writes them then, in one
 warm loop: done in each tick, among the tick's own code and values (a poll's classes, its
 fields, the tick's row packed at once), the same work cost the loop several times as much.
@@ -75,12 +76,10 @@ from typing import Any
 import numpy as np
 
 from core import messages as M
-from core.recording.base import (ESTIMATE_FIELDS, EngineRecorder, FrameSelection, estimate_record,
-                                 tick_record)
+from core.recording.base import ESTIMATE_FIELDS, EngineRecorder, FrameSelection
 from core.recording.writer import TapLink, frame_count, frames_in
 from core.recording import schemas as S
 from core.recording import cdr
-from core.recording.cdr import tick_cdr
 
 _LEN = struct.Struct("<Q")
 _perf_counter = time.perf_counter
@@ -154,6 +153,27 @@ assert _R_ARMED + 1 == _TICK_HEAD.size // 8
 #: armed, each sample's fields
 _POLL_HEAD = struct.Struct("<4d")
 _isfinite = math.isfinite
+#: a tick row's estimate fields that its record (``estimate_record``) makes None where they are
+#: not finite, and its CDR (``cdr.tick_cdr``) then NaN: x, psi, z, ydot, fix_age_s, var_x, var_psi
+_R_EST_NONE = tuple(_R_EST.start + ESTIMATE_FIELDS.index(k)
+                    for k in ("x", "psi", "z", "ydot", "fix_age_s", "var_x", "var_psi"))
+_NAN = math.nan
+
+
+def _canonical(row: tuple) -> tuple:
+    """A ring's tick row (with its poll) holding a NaN or an infinity, as its messages are
+    written from its record: the estimate's fields that ``estimate_record`` makes None where
+    they are not finite (:data:`_R_EST_NONE`) the one NaN ``cdr.tick_cdr`` writes for None (a
+    NaN's sign and payload, an infinity, not kept); every other value as it is (the record
+    keeps them: tau, the errors, the DVL's, gyro's and attitude's fields, the samples')."""
+    row = list(row)
+    if row[_R_HAS_EST]:
+        for i in _R_EST_NONE:
+            if not _isfinite(row[i]):
+                row[i] = _NAN
+    return tuple(row)
+
+
 #: the samples written into the ring by their fields (a poll with any other, a frame or a text,
 #: goes in the pipe as before): each field a float or a bool
 _RING_SAMPLES = (M.DvlSample, M.GyroSample, M.AttitudeSample, M.DepthSample)
@@ -344,7 +364,7 @@ def _recv(fh) -> Any:
 def _built(record: dict | bytes) -> dict | bytes:
     """A tick's record built in the loop's process, as the child's writer takes it (a
     ``to_record`` the child calls without importing the engine); or the tick's message
-    already encoded, from the ring (``_RingReader._tick_bytes``)."""
+    already encoded, from the ring (``_RingReader.read``)."""
     return record
 
 
@@ -380,33 +400,118 @@ _BOOT = ("import sys; core = type(sys)('core'); core.__path__ = [{core!r}]; sys.
          "from core.recording.process import _child_main; _child_main()")
 
 
+#: the recorder's child forked from this process (Linux; :meth:`_Child._fork`) rather than a
+#: fresh interpreter started: it has every module this one imported, so its start-up is the
+#: fork's (some ms) instead of its own imports (~0.25 s of CPU, numpy and our modules compiled
+#: under ``PYTHONDONTWRITEBYTECODE``: a tenth of a 120 s run's writing again). False: always
+#: started (``python -S -c _BOOT``), as on other systems, or where the fork fails
+FORK = sys.platform.startswith("linux")
+
+
+class _Forked:
+    """The :class:`subprocess.Popen` interface (what the recorder and its tests use of it: the
+    ``pid``, the pipes ``stdin`` and ``stdout``, ``poll``, ``wait``, ``kill``, ``returncode``)
+    of a child :meth:`_Child._fork` forked."""
+
+    def __init__(self, pid: int, stdin: int, stdout: int) -> None:
+        self.pid, self.returncode = pid, None
+        self.stdin = open(stdin, "wb", buffering=0)
+        self.stdout = open(stdout, "rb")
+
+    def poll(self) -> int | None:
+        if self.returncode is None:
+            try:
+                pid, status = os.waitpid(self.pid, os.WNOHANG)
+            except ChildProcessError:   # (reaped already: os.wait4 in ProcessRecorder.close)
+                return self.returncode
+            if pid:
+                self.returncode = os.waitstatus_to_exitcode(status)
+        return self.returncode
+
+    def wait(self, timeout: float | None = None) -> int:
+        import subprocess
+        end = None if timeout is None else time.monotonic() + timeout
+        while self.poll() is None:
+            if end is not None and time.monotonic() >= end:
+                raise subprocess.TimeoutExpired(f"the recorder's child {self.pid}", timeout)
+            time.sleep(0.005)
+        return self.returncode
+
+    def kill(self) -> None:
+        import signal
+        if self.poll() is None:
+            try:
+                os.kill(self.pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+
+
 class _Child:
-    """The recorder's child process started (``python -S -c _BOOT FD``: :func:`_child_main`), its
-    imports under way, not yet told its file: the file's lock and the ring, made once the
-    recording is opened, reach it later through the socket ``FD`` (``socket.send_fds``), its
-    arguments through its pipe. Started by :func:`prestart` ahead of a run's set-up (the
-    child's ~0.25 s of imports beside the parent's imports, its scenario's and engine's
-    build), or by :class:`ProcessRecorder` itself."""
+    """The recorder's child process started, not yet told its file: forked from this process
+    (:data:`FORK`, :meth:`_fork`), else ``python -S -c _BOOT FD`` (:func:`_child_main`, its
+    imports under way); the file's lock and the ring, made once the recording is opened, reach
+    it later through its socket (``socket.send_fds``), its arguments through its pipe. Started
+    by :func:`prestart` ahead of a run's set-up, or by :class:`ProcessRecorder` itself."""
 
     def __init__(self) -> None:
         import socket
-        import subprocess
-        root = str(Path(__file__).resolve().parents[2])
-        env = dict(os.environ)
-        env["PYTHONPATH"] = _child_path(root)
         mine, theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_STREAM)
         try:
-            # without ``site`` (-S: its .pth files, the editable install's finder, ~25 ms of the
-            # child's CPU), the directories it would add, this process' own, on its path instead
-            self.proc = subprocess.Popen(
-                [sys.executable, "-S", "-c", _BOOT.format(core=os.path.join(root, "core")), str(theirs.fileno())],
-                stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env, cwd=root, pass_fds=(theirs.fileno(),))
+            self.proc = self._fork(theirs) if FORK else None
+            if self.proc is None:
+                self.proc = self._spawn(theirs)
         except BaseException:
             mine.close()
             raise
         finally:
             theirs.close()
         self.sock = mine
+
+    @staticmethod
+    def _spawn(theirs: Any) -> Any:
+        """``python -S -c _BOOT FD`` (``FD`` the socket ``theirs``)."""
+        import subprocess
+        root = str(Path(__file__).resolve().parents[2])
+        env = dict(os.environ)
+        env["PYTHONPATH"] = _child_path(root)
+        # without ``site`` (-S: its .pth files, the editable install's finder, ~25 ms of the
+        # child's CPU), the directories it would add, this process' own, on its path instead
+        return subprocess.Popen(
+            [sys.executable, "-S", "-c", _BOOT.format(core=os.path.join(root, "core")), str(theirs.fileno())],
+            stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env, cwd=root, pass_fds=(theirs.fileno(),))
+
+    @staticmethod
+    def _fork(theirs: Any) -> _Forked | None:
+        """The child forked (:func:`_forked_child`), or None where the system refuses (then it
+        is started instead). This process' buffered output flushed first (the child's copy of
+        the buffers is never written); the garbage collector held across the fork (the child
+        freezes what it inherits: nothing of this process' is finalized there)."""
+        import gc
+        from core.recording.recover import RecordingLock  # noqa: F401 - the child's, imported here once
+        fin_r, fin_w = os.pipe()
+        out_r, out_w = os.pipe()
+        for f in (sys.stdout, sys.stderr):
+            try:
+                f.flush()
+            except (AttributeError, OSError, ValueError):
+                pass
+        collecting = gc.isenabled()
+        gc.disable()
+        try:
+            pid = os.fork()
+        except OSError:
+            pid = -1
+        if pid == 0:   # the child: never returns
+            _forked_child(fin_r, out_w, theirs.fileno())
+        if collecting:
+            gc.enable()
+        os.close(fin_r)
+        os.close(out_w)
+        if pid < 0:
+            os.close(fin_w)
+            os.close(out_r)
+            return None
+        return _Forked(pid, fin_w, out_r)
 
     def start(self, args: tuple, fds: tuple) -> None:
         """The child told its file: ``fds`` (the lock's, the ring's) through its socket, then
@@ -1125,8 +1230,9 @@ def _take_batch(ring: Any, rec: Any, msg: tuple) -> None:
     rec._after_batch()
 
 
-def _child() -> int:
-    """``python -m core.recording.process``: the recorder's writing half (module docstring)."""
+def _child(sock_fd: int) -> int:
+    """The recorder's writing half (module docstring): its pipe from the parent on fd 0, its
+    reports to it on fd 1, ``sock_fd`` the socket that brings the lock's and the ring's fds."""
     import signal
     # a Ctrl-C at the terminal reaches the whole process group: the parent stops its run, the
     # child goes on to the end of its pipe and finishes the file
@@ -1135,13 +1241,13 @@ def _child() -> int:
     import select
     # the pipe unbuffered: what select says is there is all there is (no read-ahead hidden in
     # a buffer), so the wait below for the next batch can time out to close a chunk
-    fin, out = sys.stdin.buffer.raw, sys.stdout.buffer.fileno()
+    fin, out = open(0, "rb", buffering=0, closefd=False), 1
     told = _recv(fin)
     if told is None:   # a child started ahead (prestart) that no recorder took: nothing to write
         return 0
     path, frame_every, max_frames, flush_s, version, ring_bytes = told
     import socket
-    with socket.socket(fileno=int(sys.argv[1])) as sock:   # the lock's and the ring's (_Child.start)
+    with socket.socket(fileno=sock_fd) as sock:   # the lock's and the ring's (_Child.start)
         _, (lock_fd, ring_fd), _, _ = socket.recv_fds(sock, 1, 2)
     shared = (ring_fd, ring_bytes)
     from core.recording import writer
@@ -1294,9 +1400,9 @@ class _ChildRecorder(_McapRecorder):
 
 class _RingReader:
     """The child's side of the ring: the ticks' and polls' records read up to the head the loop
-    told, each rebuilt as the item the loop would have handed over through the pipe (the tick's
-    record by :func:`core.recording.base.tick_record` and ``estimate_record``, the samples by
-    their classes' own slots) and fed to the recorder in order; how far it has read (the tail)
+    told, each written as the messages of the item the loop would have handed over through the
+    pipe (the tick's CDR as ``cdr.tick_cdr`` writes its record, the samples' as
+    ``cdr.sample_cdr``) and fed to the recorder in order; how far it has read (the tail)
     written back for the loop."""
 
     def __init__(self, rec: "_ChildRecorder", fd: int, size: int) -> None:
@@ -1350,23 +1456,6 @@ class _RingReader:
             out.append(make(*v))
         return tuple(out)
 
-    def _tick_record(self, v: tuple) -> dict:
-        """The tick record of a ring's tick row ``v`` (``_TICK_HEAD``'s values), by
-        :func:`core.recording.base.tick_record` and ``estimate_record``."""
-        est = estimate_record(*v[_R_EST]) if v[_R_HAS_EST] else None
-        ev = v[_R_ERR]
-        none = int(v[_R_NONE])
-        if none:
-            ev = [None if none >> i & 1 else e for i, e in enumerate(ev)]
-        return tick_record(self.names[int(v[_R_MODE])], tuple(map(int, v[_R_COUNTS])), est,
-                           list(v[_R_TAU]), dict(zip(self.names[int(v[_R_EKEYS])], ev)))
-
-    def _tick_bytes(self, v: tuple) -> bytes:
-        """The ``sonarservo_msgs/msg/Tick`` message (CDR) of a ring's tick row ``v`` alone (no
-        poll in it, rare): :func:`core.recording.cdr.tick_cdr` of its record
-        (:meth:`_tick_record`)."""
-        return tick_cdr(v[_R_T], self._tick_record(v))
-
     def _row_spec(self, key: tuple) -> tuple:
         """How a ring's tick row and its poll (``key``: the row's mode, errors' keys, estimate
         present, errors None, samples' classes and the 5 samples' counts, :meth:`_row_keys`)
@@ -1378,7 +1467,7 @@ class _RingReader:
         times, their topics and their schemas."""
         m, ek, has_est, none, sig, *counts = key
         none, sig, has_est = int(none), int(sig), has_est != 0.0
-        classes = self.names[sig]
+        classes = self.names[sig] if sig >= 0 else ()   # (-1: a tick without its poll)
         names = tuple(self.names[int(ek)])
         n_err = min(len(names), 4)
         tail = cdr.tick_tail(str(self.names[int(m)]), names[:n_err])
@@ -1388,11 +1477,14 @@ class _RingReader:
         consts = (cdr.HEADER_U32, math.nan, False, 0, len(classes), *map(int, counts), n_err, tail)
         HDR, NAN, FALSE, ZERO, N, COUNTS, N_ERR, TAIL = (base, base + 1, base + 2, base + 3, base + 4,
                                                          range(base + 5, base + 10), base + 10, base + 11)
-        fmts, order, ends, times, size = [], [], [], [_R_PT], 0
-        fmts.append(cdr.POLL[0].format[1:])
-        order += [HDR, _R_PT, _R_ARMED, N, ZERO, ZERO]
-        ends.append(size := size + cdr.POLL[0].size)
-        topics, schemas = [S.POLL_TOPIC], [S.POLL_CDR]
+        fmts, order, ends, times, size, topics, schemas = [], [], [], [], 0, [], []
+        if sig >= 0:
+            fmts.append(cdr.POLL[0].format[1:])
+            order += [HDR, _R_PT, _R_ARMED, N, ZERO, ZERO]
+            ends.append(size := size + cdr.POLL[0].size)
+            times.append(_R_PT)
+            topics.append(S.POLL_TOPIC)
+            schemas.append(S.POLL_CDR)
         i = at
         for cls in classes:
             name = cls.__name__
@@ -1414,6 +1506,10 @@ class _RingReader:
         topics.append(S.TICK_TOPIC)
         schemas.append(S.TICK_CDR)
         cuts = tuple(slice(a, b) for a, b in zip((0, *ends[:-1]), ends))
+        if len(times) == 1:   # (a tick alone: the getters of one value give it, not a tuple)
+            only = times[0]
+            return (struct.Struct("<" + "".join(fmts)), operator.itemgetter(*order), consts, cuts,
+                    lambda row: (row[only],), tuple(topics), tuple(schemas))
         return (struct.Struct("<" + "".join(fmts)), operator.itemgetter(*order), consts, cuts,
                 operator.itemgetter(*times), tuple(topics), tuple(schemas))
 
@@ -1439,9 +1535,9 @@ class _RingReader:
 
     def read(self, upto: int) -> None:
         """Every record before byte ``upto`` (a head the loop told) fed to the recorder: the
-        ticks' and polls' messages encoded here (:meth:`_tick_bytes`, :meth:`_poll_msgs`) and
-        written together (:meth:`_write`); a poll whose numbers are not all finite as its
-        samples, in its place among them."""
+        ticks' and polls' messages encoded here (a tick's, with its poll's where the row has
+        it, by its layout's one pack, :meth:`_row_spec`; a poll alone by :meth:`_poll_msgs`)
+        and written together (:meth:`_write`)."""
         mm, mask, tail = self.mm, self.size - 1, self.tail
         msgs: list = []    # the messages (topic, schema, t, data) read so far, in order
         ends: list = []    # where each item's messages end among them
@@ -1449,50 +1545,40 @@ class _RingReader:
         while tail < upto:
             off = _RING_AT + (tail & mask)
             code = _CODE.unpack_from(mm, off)[0]
-            if code == _TICK or code == _POLL:
-                if code == _TICK:
-                    v = _TICK_HEAD.unpack_from(mm, off)
-                    sig, pt, armed = int(v[_R_SIG]), v[_R_PT], v[_R_ARMED] != 0.0
-                    at = off + _TICK_HEAD.size
-                    tail += _TICK_HEAD.size
-                    if sig >= 0:   # a tick with its poll (nearly every row): one pack of the two
-                        fields = self._layout(sig)[0]
-                        row = v + fields.unpack_from(mm, at)
-                        if not _isfinite(sum(row)):   # a NaN or an infinity (the sum is one): the
-                            # tick from its record, as the writer thread writes it (an estimate's
-                            # x, psi, ... not finite NaN); the poll as ever
-                            msgs += self._poll_msgs(sig, at, pt, armed)
-                            ends.append(len(msgs))
-                            msgs.append((S.TICK_TOPIC, S.TICK_CDR, v[_R_T], self._tick_bytes(v)))
-                            ends.append(len(msgs))
-                            last_t = v[_R_T]
-                            tail += fields.size
-                            continue
-                        key = self._row_keys(sig)(row)
-                        spec = self._rows.get(key)
-                        if spec is None:
-                            spec = self._rows[key] = self._row_spec(key)
-                        st, get, consts, cuts, times, topics, schemas = spec
-                        # the row's messages: one pack, cut at their ends (slices made once a layout)
-                        msgs += zip(topics, schemas, times(row), map(st.pack(*get(row + consts)).__getitem__, cuts))
-                        ends.append(len(msgs) - 1)   # the poll's item, then the tick's
-                        ends.append(len(msgs))
-                        last_t = v[_R_T]
-                        tail += fields.size
-                        continue
+            if code == _TICK:
+                v = _TICK_HEAD.unpack_from(mm, off)
+                sig = int(v[_R_SIG])
+                tail += _TICK_HEAD.size
+                # a tick with its poll (nearly every row): one pack of the two; without one
+                # (its poll went through the pipe, or had no sample), the tick's alone
+                if sig >= 0:
+                    fields = self._layout(sig)[0]
+                    row = v + fields.unpack_from(mm, off + _TICK_HEAD.size)
+                    tail += fields.size
                 else:
-                    _, sig, pt, armed = _POLL_HEAD.unpack_from(mm, off)
-                    sig, armed, at = int(sig), armed != 0.0, off + _POLL_HEAD.size
-                    tail += _POLL_HEAD.size
+                    row = v
+                if not _isfinite(sum(row)):   # a NaN or an infinity (the sum is one)
+                    row = _canonical(row)
+                key = self._row_keys(sig)(row)
+                spec = self._rows.get(key)
+                if spec is None:
+                    spec = self._rows[key] = self._row_spec(key)
+                st, get, consts, cuts, times, topics, schemas = spec
+                # the row's messages: one pack, cut at their ends (slices made once a layout)
+                msgs += zip(topics, schemas, times(row), map(st.pack(*get(row + consts)).__getitem__, cuts))
+                if sig >= 0:
+                    ends.append(len(msgs) - 1)   # the poll's item, then the tick's
+                ends.append(len(msgs))
+                last_t = v[_R_T]
+            elif code == _POLL:   # a poll alone (another item came between it and its tick)
+                _, sig, pt, armed = _POLL_HEAD.unpack_from(mm, off)
+                sig, armed, at = int(sig), armed != 0.0, off + _POLL_HEAD.size
+                tail += _POLL_HEAD.size
                 if sig >= 0:
                     tail += self._layout(sig)[0].size
                     msgs += self._poll_msgs(sig, at, pt, armed)
                     ends.append(len(msgs))
                     last_t = pt
-                if code == _TICK:
-                    msgs.append((S.TICK_TOPIC, S.TICK_CDR, v[_R_T], self._tick_bytes(v)))
-                    ends.append(len(msgs))
-                    last_t = v[_R_T]
             elif code == _PIXELS:   # a frame's, kept for the frame that comes through the pipe
                 n = int(_PIXELS_HEAD.unpack_from(mm, off)[1])
                 at = off + _PIXELS_HEAD.size
@@ -1529,9 +1615,57 @@ class _EngineTime:
     t: float | None = None
 
 
+def _forked_child(fin: int, out: int, sock: int) -> None:
+    """The forked child (:meth:`_Child._fork`), in the copy of the parent's process: what the
+    parent's objects hold frozen (``gc.freeze``: none finalized here, a file of theirs closing
+    a number this process has reused), the pipes on fds 0 and 1 and the socket on 3 as a
+    started child has them, every other fd it inherited closed (another child's pipes, files:
+    a parent gone must leave this one reading the end of its pipe); then :func:`_child` and
+    gone at once (``os._exit``: it never returns into the parent's code)."""
+    code = 1
+    try:
+        import gc
+        import fcntl
+        import signal
+        gc.freeze()
+        gc.enable()
+        # the parent's own signal handlers are not this process' (a started child has none)
+        signal.set_wakeup_fd(-1)
+        for sig in signal.valid_signals():
+            try:
+                if callable(signal.getsignal(sig)):
+                    signal.signal(sig, signal.SIG_DFL)
+            except (OSError, ValueError):
+                pass
+        fin, out, sock = (fcntl.fcntl(fd, fcntl.F_DUPFD, 16) for fd in (fin, out, sock))
+        os.dup2(fin, 0)
+        os.dup2(out, 1)
+        os.dup2(sock, 3)
+        try:   # (those open, not every number up to the limit: a million close calls)
+            inherited = [int(fd) for fd in os.listdir("/proc/self/fd")]
+        except OSError:
+            inherited = range(4, 1024)
+        for fd in inherited:
+            if fd >= 4:
+                try:
+                    os.close(fd)
+                except OSError:
+                    pass
+        code = _child(3)
+    except BaseException:  # noqa: BLE001 - said, and the process ends
+        try:
+            import traceback
+            traceback.print_exc()
+            sys.stderr.flush()
+        except BaseException:  # noqa: BLE001
+            pass
+    finally:
+        os._exit(code)
+
+
 def _child_main() -> None:
-    """The child's process: :func:`_child`, then gone at once."""
-    code = _child()
+    """The started child's process (``python -S -c _BOOT FD``): :func:`_child`, then gone at once."""
+    code = _child(int(sys.argv[1]))
     # the file finished and closed, the lock released, the last report written (os.write: no
     # buffer of ours holds it): gone at once, without the interpreter's teardown (its modules'
     # and objects' clean-up, ~70 ms of a recorded run's wall that the parent's close waited for)
