@@ -80,7 +80,30 @@ def _usage() -> str:
     return "\n".join(lines)
 
 
+def _exit_at_once(rc: int) -> None:
+    """``sonarservo run``'s process gone once its run is over, as the program (not a ``main``
+    called in another process): its outputs are written and closed (the JSON, the CSV, the
+    recording: its child waited for), so the atexit handlers are run, the standard streams
+    flushed, and ``os._exit`` ends it without the interpreter's teardown (every module's and
+    object's clean-up, numba's and LLVM's among them: 0.3-0.6 s quiet, 1-2 s loaded, of a
+    2 s process; docs/PERFORMANCE.md, recchild, session 17). A thread not a daemon still
+    running: the ordinary exit, which waits for it."""
+    import atexit
+    import os
+    import threading
+    if any(t.is_alive() and not t.daemon for t in threading.enumerate() if t is not threading.main_thread()):
+        return
+    atexit._run_exitfuncs()
+    for f in (sys.stdout, sys.stderr):
+        try:
+            f.flush()
+        except (AttributeError, OSError, ValueError):
+            pass
+    os._exit(rc)
+
+
 def main(argv: list[str] | None = None) -> int:
+    as_program = argv is None
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv and argv[0] in ("-h", "--help"):
         print(_usage())
@@ -98,8 +121,10 @@ def main(argv: list[str] | None = None) -> int:
             prestart()
         import sim.experiments.run
         sim.experiments.run.IDENT_FIT = LazyModule("tools.identify")
-    rc = getattr(importlib.import_module(module), func)(argv)
-    return int(rc or 0)
+    rc = int(getattr(importlib.import_module(module), func)(argv) or 0)
+    if as_program and name == "run":
+        _exit_at_once(rc)
+    return rc
 
 
 if __name__ == "__main__":
