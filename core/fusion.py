@@ -39,7 +39,9 @@ until a sample is back within the gate (the navigation watchdog's, ``Engine._nav
 
 DVL: a sample is taken only if the vehicle can have that velocity (:func:`dvl_plausible`:
 its speed and acceleration bounds from the nominal model, ``core.limits.
-vehicle_velocity_bounds``); else it is a dropout (the last one held, its age growing).
+vehicle_velocity_bounds``); else it is a dropout (the last one held, its age growing). A DVL
+the sonar's fixes contradict is refused (:meth:`WallEstimator._judge_dvl_by_fix`) and
+re-tested on them, taken again once they agree (:meth:`WallEstimator._retest_dvl`).
 
 Timing: every control tick :meth:`WallEstimator.propagate` integrates from the previous
 tick with the trapezoidal rule on the latest sensor values and keeps a short history of
@@ -330,7 +332,14 @@ _DEPTH_T = 46
 #: distance-rate error then (m/s); the last judged fix's capture time and its innovation
 #: (the prediction less the fix, m: 0 for one applied, the estimate restarted on it)
 _DVL_AGAINST_RUN, _DVL_AGAINST_T, _DVL_AGAINST_RATE, _DVL_REF_T, _DVL_REF_D = range(54, 59)
-_N_STATE = 59
+#: the re-test of a DVL the sonar contradicted (:meth:`WallEstimator._retest_dvl`; all 0 while
+#: it is trusted): its refused samples' distance rate integrated (:func:`_shadow_dvl`: the last
+#: one's time, 0 none, its rate m/s, the integral up to it m), the last re-tested fix (its
+#: capture time, 0 none, x m, the integral at it m, its variance m^2), the fixes in a row that
+#: agreed with the DVL and the last one's distance-rate error (m/s)
+(_SH_T, _SH_RATE, _SH_S, _SH_REF_T, _SH_REF_X, _SH_REF_S, _SH_REF_VAR, _SH_AGREE,
+ _SH_ERR) = range(59, 68)
+_N_STATE = 68
 #: the history's ring, a row a tick: its time, inputs (v1, r, phi, theta) and state (x, psi
 #: unwrapped, xdot), oldest at ``_HEAD``, ``_N`` rows
 _RT, _RV1X, _RV1Y, _RV1Z, _RR, _RPHI, _RTHETA, _RXX, _RPSI, _RXDOT = range(10)
@@ -701,6 +710,11 @@ DVL_AGAINST = 8
 #: rate (m/s: 0.15 m between two 2 Hz fixes, 3 sigma of a good fix's noise), each at most
 #: this long after the last applied fix (s: three 2 Hz fixes' span)
 DVL_AGAINST_FIXES, DVL_AGAINST_MPS, DVL_JUDGED_SPAN_S = 2, 0.3, 1.5
+#: ... and the re-test that takes it again (:meth:`WallEstimator._retest_dvl`): fixes in a row
+#: whose distance from the last one agrees with the refused samples' distance rate within the
+#: verdict's own bounds (3 sigma of the two fixes' noise and :data:`DVL_AGAINST_MPS`), the
+#: last of them applied
+DVL_RETAKE_FIXES = 3
 
 
 @njit(cache=True)
@@ -737,6 +751,31 @@ def dvl_plausible(st, t: float, u: float, v: float, w: float) -> int:
 
 
 @njit(cache=True)
+def _shadow_dvl(st, t: float, u: float, v: float, w: float) -> None:
+    """A valid sample (s, m/s) that the sonar's verdict refused, kept for its re-test
+    (:meth:`WallEstimator._retest_dvl`): the distance rate it says (eq. 2 on the sonar point's
+    velocity, :func:`distance_rate`, at the last tick's yaw, roll and pitch and the latest yaw
+    rate, as the dead reckoning would take it) held since the last such sample and summed
+    (``_SH_S``). One beyond the vehicle's speed bound, or the first since a lost lock, starts
+    the sum again (the next fix only begins the re-test); one not newer than the last is not
+    summed."""
+    if not (abs(u) <= st[_DVL_VMAX_U] and abs(v) <= st[_DVL_VMAX_V]
+            and abs(w) <= st[_DVL_VMAX_W]):
+        st[_SH_T] = 0.0
+        return
+    if st[_SH_T] == 0.0:
+        st[_SH_S], st[_SH_REF_T] = 0.0, 0.0
+    elif t > st[_SH_T]:
+        st[_SH_S] += st[_SH_RATE] * (t - st[_SH_T])
+    else:
+        return
+    r = st[_GR] if st[_HAS_GYRO] != 0.0 else 0.0
+    phi, theta = (st[_APHI], st[_ATHETA]) if st[_HAS_ATT] != 0.0 else (0.0, 0.0)
+    st[_SH_RATE] = distance_rate(st[_PSI], phi, theta, (u - st[_LY] * r, v + st[_LX] * r, w))
+    st[_SH_T] = t
+
+
+@njit(cache=True)
 def intake_dvl(st, t: float, u: float, v: float, w: float, valid: bool) -> bool:
     """A DVL sample (time s, body velocity m/s, bottom lock): taken when valid with a velocity
     the vehicle can have (:func:`dvl_plausible`; the bottom lock's loss cleared); else, when
@@ -744,12 +783,17 @@ def intake_dvl(st, t: float, u: float, v: float, w: float, valid: bool) -> bool:
     (``_DVL_LOST_T``). A valid finite sample refused by the physics gate is a dropout: the
     last one taken is held as through a lost ping (its age grows: ``dvl_hold_s``, the
     navigation watchdog). Returns whether it was taken."""
-    if valid and dvl_plausible(st, t, u, v, w) == DVL_PLAUSIBLE:
-        st[_HAS_DVL], st[_DVL_T], st[_DU], st[_DV], st[_DW] = 1.0, t, u, v, w
-        st[_DVL_LOST] = 0.0
-        return True
-    if valid and math.isfinite(u) and math.isfinite(v) and math.isfinite(w):
-        return False   # (refused by the physics gate: a dropout, no loss of lock)
+    if valid:
+        code = dvl_plausible(st, t, u, v, w)
+        if code == DVL_PLAUSIBLE:
+            st[_HAS_DVL], st[_DVL_T], st[_DU], st[_DV], st[_DW] = 1.0, t, u, v, w
+            st[_DVL_LOST] = 0.0
+            return True
+        if code != DVL_NOT_FINITE:   # (refused by the physics gate: a dropout, no loss of lock)
+            if code == DVL_AGAINST:   # (the sonar's verdict: the sample re-tested on its fixes)
+                _shadow_dvl(st, t, u, v, w)
+            return False
+    st[_SH_T] = 0.0   # (a lost lock: a re-test under way starts again on the next sample)
     if st[_DVL_LOST] == 0.0:
         st[_DVL_LOST], st[_DVL_LOST_T] = 1.0, t
     return False
@@ -845,6 +889,13 @@ class _Figure:
         obj._st[self.index] = float(value)
 
 
+#: the state's names of the DVL re-test's figures (:meth:`WallEstimator._retest_dvl`; a
+#: recording made before them restores 0.0, none under way: core.engine.state.ADDED_SINCE)
+DVL_RETEST_STATE = ("_dvl_sh_t", "_dvl_sh_rate", "_dvl_sh_s", "_dvl_sh_ref_t",
+                    "_dvl_sh_ref_x", "_dvl_sh_ref_s", "_dvl_sh_ref_var", "_dvl_sh_agree",
+                    "_dvl_sh_err")
+
+
 class WallEstimator:
     """Fuses sonar fixes with DVL, gyro, attitude and depth (paper II-B-2).
 
@@ -901,6 +952,9 @@ class WallEstimator:
         self._st[_DVL_VMAX_U:_DVL_DV_NOISE + 1] = math.inf   # (no physics gate: set_vehicle_bounds)
         self.dvl_refused = 0
         self.last_dvl_refusal = ""
+        #: why the re-test took the DVL again (:meth:`_retest_dvl`), "" none: the engine's
+        #: alert, which empties it
+        self.dvl_retaken = ""
         self.dr_sigma_v_mps = positive("dr_sigma_v_mps", dr_sigma_v_mps)
         self.dr_sigma_r = math.radians(positive("dr_sigma_r_deg_s", dr_sigma_r_deg_s))
         self.depth_gate_m = positive("depth_gate_m", depth_gate_m)
@@ -939,7 +993,8 @@ class WallEstimator:
               "_depth_refused_since", "depth_refused", "depth_jumps", "last_depth_refusal",
               "_fix_var", "_dvl", "_dvl_lost_t", "_gyro", "_att", "_depth", "_ticks", "_fix_t",
               "fixes_applied", "fixes_refused", "last_refusal", "_dvl_against_run",
-              "_dvl_against_t", "_dvl_against_rate", "_dvl_ref_t", "_dvl_ref_d")
+              "_dvl_against_t", "_dvl_against_rate", "_dvl_ref_t",
+              "_dvl_ref_d") + DVL_RETEST_STATE
 
     def state(self) -> dict:
         """The estimator's state: the latest samples, the tick history since the last fix's
@@ -965,6 +1020,16 @@ class WallEstimator:
     _dvl_against_rate = _Figure(_DVL_AGAINST_RATE)
     _dvl_ref_t = _Figure(_DVL_REF_T)
     _dvl_ref_d = _Figure(_DVL_REF_D)
+    # its re-test (_retest_dvl, _shadow_dvl)
+    _dvl_sh_t = _Figure(_SH_T)
+    _dvl_sh_rate = _Figure(_SH_RATE)
+    _dvl_sh_s = _Figure(_SH_S)
+    _dvl_sh_ref_t = _Figure(_SH_REF_T)
+    _dvl_sh_ref_x = _Figure(_SH_REF_X)
+    _dvl_sh_ref_s = _Figure(_SH_REF_S)
+    _dvl_sh_ref_var = _Figure(_SH_REF_VAR)
+    _dvl_sh_agree = _Figure(_SH_AGREE)
+    _dvl_sh_err = _Figure(_SH_ERR)
 
     def _get_lever_arm(self) -> tuple[float, float, float]:
         """Sonar position from CO in the body frame, m (x and y in :attr:`_st`)."""
@@ -1069,11 +1134,7 @@ class WallEstimator:
         if code < DVL_FAST:   # (plausible or not finite: not a gate's refusal of a valid one)
             return "DVL sample refused"
         if code == DVL_AGAINST:
-            return (f"DVL sample refused: the sonar contradicts the DVL since "
-                    f"{st[_DVL_AGAINST_T]:.2f} s ({abs(st[_DVL_AGAINST_RUN]):.0f} fixes in a row "
-                    f"put the wall {'nearer' if st[_DVL_AGAINST_RUN] > 0 else 'farther'} than "
-                    f"dead-reckoned, a distance rate {st[_DVL_AGAINST_RATE]:+.2f} m/s off): "
-                    f"every sample refused until the next arm")
+            return f"DVL sample refused: {self.dvl_verdict_words()}"
         i = code - DVL_JUMP if code >= DVL_JUMP else code - DVL_FAST
         axis, c = "uvw"[i], vel[i]
         if code < DVL_JUMP:
@@ -1256,7 +1317,7 @@ class WallEstimator:
         """Forget every fix and the tick history (arming does so), keep the latest sensor
         samples, and start the history again at ``t`` as a new estimator would."""
         self._st[_HEAD], self._st[_N] = 0.0, 0.0
-        self._st[_DVL_AGAINST_RUN:_DVL_REF_D + 1] = 0.0   # (the DVL trusted again)
+        self._st[_DVL_AGAINST_RUN:_SH_ERR + 1] = 0.0   # (the DVL trusted again)
         self._fix_t = -math.inf
         self._fix_var = (math.inf, math.inf)
         self.propagate(t)
@@ -1304,11 +1365,24 @@ class WallEstimator:
         self.fixes_applied += 1
         return True
 
+    def dvl_verdict_words(self) -> str:
+        """The sonar's verdict on the DVL in force (:meth:`_judge_dvl_by_fix`) in words: when,
+        on what, and what takes the DVL again ("" while it is trusted)."""
+        st = self._st
+        if st[_DVL_AGAINST_T] == 0.0:
+            return ""
+        return (f"the sonar contradicts the DVL since {st[_DVL_AGAINST_T]:.2f} s "
+                f"({abs(st[_DVL_AGAINST_RUN]):.0f} fixes in a row put the wall "
+                f"{'nearer' if st[_DVL_AGAINST_RUN] > 0 else 'farther'} than dead-reckoned, a "
+                f"distance rate {st[_DVL_AGAINST_RATE]:+.2f} m/s off): every sample refused "
+                f"until {DVL_RETAKE_FIXES} fixes in a row agree with it again or the next arm")
+
     @property
     def dvl_contradicted_t(self) -> float | None:
         """The capture time, s, of the fix on which the sonar's word refused the DVL
-        (:meth:`_judge_dvl_by_fix`): every DVL sample refused since, until :meth:`reset` (the
-        operator's arm); None while the DVL is trusted."""
+        (:meth:`_judge_dvl_by_fix`): every DVL sample refused since, until the fixes take it
+        again (:meth:`_retest_dvl`) or :meth:`reset` (the operator's arm); None while the DVL
+        is trusted."""
         t = float(self._st[_DVL_AGAINST_T])
         return t if t != 0.0 else None
 
@@ -1334,10 +1408,12 @@ class WallEstimator:
         in a row the same way while the DVL is taken: the DVL contradicts the sonar (a bias
         inside the physics bounds): from then every DVL sample is refused
         (:func:`dvl_plausible`, a dropout: the navigation watchdog's FAILSAFE keeps clear on
-        the sonar once it is stale) until :meth:`reset` (the operator's arm). Any other fix
-        ends the run. A healthy run's fixes agree with the dead reckoning: nothing changes."""
+        the sonar once it is stale) until the fixes re-test it and take it again
+        (:meth:`_retest_dvl`) or :meth:`reset` (the operator's arm). Any other fix ends the
+        run. A healthy run's fixes agree with the dead reckoning: nothing changes."""
         st = self._st
         if st[_DVL_AGAINST_T] != 0.0:
+            self._retest_dvl(tc, x, var_x, applied)
             return
         xp, _, var_p, _ = self.prediction_at(tc)
         d = xp - x
@@ -1354,6 +1430,47 @@ class WallEstimator:
         st[_DVL_AGAINST_RUN] = run
         if abs(run) >= DVL_AGAINST_FIXES:
             st[_DVL_AGAINST_T], st[_DVL_AGAINST_RATE] = tc, grew / dt
+            st[_SH_T:_SH_ERR + 1] = 0.0   # (the re-test begins on the next refused sample)
+
+    def _retest_dvl(self, tc: float, x: float, var_x: float, applied: bool) -> None:
+        """The re-test of a DVL the sonar's verdict refuses (:meth:`_judge_dvl_by_fix`), at a
+        fix (``x`` m, variance ``var_x`` m^2, captured at ``tc`` s; ``applied`` or one the gate
+        refused). The verdict's own statistic with the refused samples in place of the dead
+        reckoning: the distance the refused samples' rate moved since the last re-tested fix
+        (:func:`_shadow_dvl`, held to ``tc``) from that fix's ``x``, less this fix's ``x``. It
+        agrees within the verdict's bounds (3 sigma of the two fixes' noise and
+        :data:`DVL_AGAINST_MPS`), the two fixes at most :data:`DVL_JUDGED_SPAN_S` apart and
+        the samples fresh (``dvl_hold_s``): :data:`DVL_RETAKE_FIXES` such fixes in a row, the
+        last applied (the estimate restarted on a fix), and the DVL is taken again
+        (:attr:`dvl_retaken` says why, for the engine's alert; its next sample taken as
+        always, by the physics gate). Any other fix starts the count again: a DVL that goes
+        on contradicting the sonar stays refused."""
+        st = self._st
+        t_s = st[_SH_T]
+        live = t_s != 0.0 and tc - t_s <= st[_DVL_HOLD]
+        moved = st[_SH_S] + st[_SH_RATE] * (tc - t_s) if live else 0.0
+        t_ref = st[_SH_REF_T]
+        dt = tc - t_ref
+        agree = False
+        if live and t_ref != 0.0 and 0.0 < dt <= DVL_JUDGED_SPAN_S:
+            grew = st[_SH_REF_X] + (moved - st[_SH_REF_S]) - x
+            st[_SH_ERR] = grew / dt
+            agree = (grew * grew <= 9.0 * (st[_SH_REF_VAR] + var_x)
+                     and abs(grew) <= DVL_AGAINST_MPS * dt)
+        st[_SH_AGREE] = st[_SH_AGREE] + 1.0 if agree else 0.0
+        if live:
+            st[_SH_REF_T], st[_SH_REF_X], st[_SH_REF_S], st[_SH_REF_VAR] = tc, x, moved, var_x
+        else:
+            st[_SH_REF_T] = 0.0
+        if st[_SH_AGREE] >= DVL_RETAKE_FIXES and applied:
+            self.dvl_retaken = (
+                f"DVL taken again: {st[_SH_AGREE]:.0f} sonar fixes in a row to {tc:.2f} s agree "
+                f"with its samples (the last a distance rate {st[_SH_ERR]:+.2f} m/s off, within "
+                f"{DVL_AGAINST_MPS:.2f}), refused since the sonar's verdict of "
+                f"{st[_DVL_AGAINST_T]:.2f} s against it (a rate {st[_DVL_AGAINST_RATE]:+.2f} "
+                f"m/s off)")
+            st[_DVL_AGAINST_RUN:_SH_ERR + 1] = 0.0
+            st[_DVL_REF_T] = tc   # (the verdict judges again from this applied fix)
 
     def _refuse(self, why: str) -> bool:
         self.fixes_refused += 1

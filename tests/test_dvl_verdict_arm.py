@@ -1,5 +1,6 @@
-"""The operator's arm ends the sonar's verdict on the DVL (core.fusion's
-``WallEstimator._judge_dvl_by_fix``: every DVL sample refused "until the next arm").
+"""The operator's arm out of the FAILSAFE of the sonar's verdict on the DVL (core.fusion's
+``WallEstimator._judge_dvl_by_fix``: every DVL sample refused until the fixes take it again,
+``_retest_dvl``, or the next arm).
 
 Campaign run #58 (``sonarservo campaign paper-waves --runs 1000 --seed 0 --duration 300
 --write-scenario 58``, waves and a 0.023 m/s current): the DVL unplugged 108.8-110.9 s. The
@@ -33,8 +34,12 @@ def test_the_rearm_after_a_dvl_unplug_ends_the_sonars_verdict_and_the_flight_goe
     (t_fs, _, why_fs), = [m for m in modes if m[1] == "FAILSAFE"]
     assert 108.8 < t_fs < 111.0 and why_fs.startswith("link down: dvl (unplugged): keeping clear")
     rearm = [m for m in modes if m[0] > t_fs and m[1] == "SEARCHING"]
-    assert rearm and rearm[0][2].startswith("armed by operator; the DVL taken again: the sonar's "
-                                            "verdict of 110.50 s against it ended by this arm")
+    # session 17: the fixes of 111.5, 112.0 and 112.5 s agree with the DVL's samples again
+    # (core.fusion's WallEstimator._retest_dvl): it is taken again at 112.5 s, before the
+    # operator's arm at 112.96 s, which then needs no excuse and ends no verdict (the arm out of
+    # a verdict still in force: tests/test_nav_gates.py)
+    assert rearm and rearm[0][2].startswith("armed by operator")
+    assert "the DVL taken again" not in rearm[0][2]
     assert rearm[0][0] < 115.0                     # the campaign's operator: 2 s after the fault
     assert run58["final_mode"] == "SERVOING" and not run58["failed"]
     assert run58["collisions"] == 0 and run58["closest_wall_m"] > 1.5

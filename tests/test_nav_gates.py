@@ -273,14 +273,21 @@ def test_refused_depth_samples_do_not_keep_the_depth_fresh():
 
 # -- the sonar's word on the DVL: a slow bias inside the physics bounds ----------------------
 
-def dvl_bias(bias_mps: float, over_s: float, at_s: float = 10.0):
+def dvl_bias(bias_mps: float, over_s: float, at_s: float = 10.0, until_s: float = math.inf,
+             arm_at_s: float = math.inf):
     """Every valid DVL sample's surge velocity less a bias grown linearly from 0 at ``at_s``
-    to ``bias_mps`` (m/s) over ``over_s`` and kept: a drift each sample of which the physics
-    gate takes (0.45 m/s^2 against the vehicle's 7.5), astern: the estimate opens from the
-    wall the vehicle closes."""
+    to ``bias_mps`` (m/s) over ``over_s`` and kept (to ``until_s``, then none): a drift each
+    sample of which the physics gate takes (0.45 m/s^2 against the vehicle's 7.5), astern:
+    the estimate opens from the wall the vehicle closes. The operator arms at ``arm_at_s``."""
+    armed = [False]
+
     def change(eng, samples):
+        if not armed[0] and eng.t >= arm_at_s:
+            armed[0] = True
+            assert eng.command({"op": "arm"})["ok"]
         return [dataclasses.replace(s, u=s.u - bias_mps * min(1.0, (s.t - at_s) / over_s))
-                if type(s) is DvlSample and s.valid and s.t >= at_s else s for s in samples]
+                if type(s) is DvlSample and s.valid and at_s <= s.t < until_s else s
+                for s in samples]
     return change
 
 
@@ -353,8 +360,136 @@ def test_a_slow_dvl_bias_in_a_current_is_refused_on_the_sonar_and_keeps_clear(qu
     assert 12.0 < first < 13.0, first
     assert set(modes[int(first / eng.config.period_s):]) == {FAILSAFE}
     assert "dvl" in eng.mode_reason and "keeping clear of the wall on the sonar" in eng.mode_reason
+    # the FAILSAFE's reason names the verdict (before: "navigation stale: dvl 1.02 s old")
+    assert eng.mode_reason.startswith("navigation stale: dvl 1.02 s old, its samples refused: "
+                                      "the sonar contradicts the DVL since 11.50 s")
     assert any("the sonar contradicts the DVL" in t for t in alert_texts(eng))
+    # a bias that stays: the re-test never takes it again (each fix 0.56 m/s off)
     assert eng.fusion._dvl_against_t > 10.0
+    assert not any(t.startswith("DVL taken again") for t in alert_texts(eng))
+    assert eng.fusion._dvl_sh_agree == 0.0 and eng.fusion.dvl_refused > 100
+
+
+#: the bias's flight of the re-test: 0.9 m/s over 2 s from 10 s, ended at 14 s; the operator
+#: arms at 20 s
+BIAS_ENDED = dict(bias_mps=0.9, over_s=2.0, until_s=14.0, arm_at_s=20.0)
+
+
+@pytest.mark.parametrize("quiet", [False, True])
+def test_a_dvl_bias_that_ends_is_taken_again_on_the_sonars_fixes(quiet):
+    # before: refused until the operator's arm (the arm excused the DVL's staleness: its
+    # samples refused by the verdict alone). Now the refused samples are re-tested on every
+    # fix (the verdict's own statistic): the bias ends at 14 s, the fixes of 14.5, 15.0 and
+    # 15.5 s agree with the samples (within 0.3 m/s), and the DVL is taken again at 15.5 s with
+    # a warning; the FAILSAFE, latched, keeps clear on the sonar until the arm at 20 s, which
+    # needs no excuse (the DVL is live) and flies on SERVOING; 0.1 m/s into the wall throughout
+    eng, sim, closest, _, ticks = fly(40.0, dvl_bias(**BIAS_ENDED), quiet=quiet)
+    assert not sim.contacts and closest > 1.3, closest
+    dt = eng.config.period_s
+    modes = [m for m, _ in ticks]
+    first = modes.index(FAILSAFE) * dt
+    assert 12.0 < first < 13.0, first
+    assert set(modes[int(first / dt):int(20.0 / dt)]) == {FAILSAFE}   # (latched to the arm)
+    back = [a for a in eng.alerts if a["text"].startswith("DVL taken again")]
+    assert len(back) == 1 and back[0]["level"] == "warning"
+    assert 15.5 <= back[0]["t"] < 16.0
+    assert back[0]["text"].startswith("DVL taken again: 3 sonar fixes in a row to 15.50 s agree "
+                                      "with its samples")
+    assert "refused since the sonar's verdict of 11.50 s" in back[0]["text"]
+    assert back[0]["text"].endswith("the FAILSAFE stays latched until the operator's arm")
+    assert eng.fusion.dvl_contradicted_t is None and eng.fusion._dvl_sh_agree == 0.0
+    assert eng.mode == "SERVOING" and set(modes[int(21.0 / dt):]) == {"SERVOING"}
+    assert "navigation stale" not in eng.mode_reason
+
+
+def test_an_arm_ends_a_verdict_in_force_and_a_bias_that_stays_is_refused_again():
+    # the bias kept; the operator arms at 20 s while the verdict is in force: the arm excuses
+    # the DVL's staleness (its samples refused by the verdict alone) and says it ends the
+    # verdict; the next fixes judge the DVL again and refuse it again: FAILSAFE again, named
+    eng, sim, closest, _, ticks = fly(30.0, dvl_bias(0.9, 2.0, arm_at_s=20.0))
+    assert not sim.contacts and closest > 1.3, closest
+    dt = eng.config.period_s
+    modes = [m for m, _ in ticks]
+    assert modes[int(20.0 / dt)] == "SEARCHING"
+    assert FAILSAFE in modes[int(20.0 / dt):] and eng.mode == FAILSAFE
+    against = eng.fusion.dvl_contradicted_t
+    assert against is not None and 20.0 < against < 25.0, against
+    assert eng.mode_reason.startswith("navigation stale: dvl 1.0")
+    assert f"its samples refused: the sonar contradicts the DVL since {against:.2f} s" \
+        in eng.mode_reason
+    assert not any(t.startswith("DVL taken again") for t in alert_texts(eng))
+
+
+def test_the_dvl_retest_counts_only_fixes_that_agree_in_a_row():
+    fu = WallEstimator()
+    fu.set_vehicle_bounds(*vehicle_velocity_bounds(NominalModel.from_params()))
+
+    def fix(t, x):
+        return SimpleNamespace(t=t, x=x, psi=0.0, accepted=True)
+
+    def fly_to(t0, t1, u, take=None):
+        for k in range(int(round((t1 - t0) / 0.02))):
+            t = t0 + 0.02 * (k + 1)
+            got = fu.on_dvl(DvlSample(t, u, 0.0, 0.0, valid=True))
+            assert take is None or got is take
+            fu.propagate(t)
+    fu.on_dvl(DvlSample(0.0, 0.0, 0.0, 0.0, valid=True))
+    fu.propagate(0.0)
+    assert fu.on_fix(fix(0.0, 2.5), (1e-4, 1e-4))
+    fly_to(0.0, 0.5, -0.5)           # the DVL: opening at 0.5 m/s; the sonar: not moving
+    assert fu.on_fix(fix(0.5, 2.5), (1e-4, 1e-4))
+    fly_to(0.5, 1.0, -0.5)
+    assert fu.on_fix(fix(1.0, 2.5), (1e-4, 1e-4)) and fu.dvl_contradicted_t == 1.0
+    x, t = 2.5, 1.0
+    # the first fix after the verdict only begins the re-test (its reference)
+    fly_to(t, t + 0.5, -0.5, take=False); t += 0.5
+    fu.on_fix(fix(t, x), (1e-4, 1e-4))
+    assert fu._dvl_sh_agree == 0.0 and fu._dvl_sh_ref_t == t
+    fly_to(t, t + 0.5, -0.5, take=False); t += 0.5   # still 0.5 m/s off: no agreement
+    fu.on_fix(fix(t, x), (1e-4, 1e-4))
+    assert fu._dvl_sh_agree == 0.0 and abs(fu._dvl_sh_err - 0.5) < 0.05
+    for n in (1, 2):   # the DVL mended: the fixes agree, two in a row
+        fly_to(t, t + 0.5, -0.1, take=False); t += 0.5
+        x += 0.05       # the sonar: opening 0.1 m/s as the DVL says
+        fu.on_fix(fix(t, x), (1e-4, 1e-4))
+        assert fu._dvl_sh_agree == n and fu.dvl_contradicted_t == 1.0
+    fly_to(t, t + 0.5, -0.5, take=False); t += 0.5   # one more off: the count starts again
+    fu.on_fix(fix(t, x), (1e-4, 1e-4))
+    assert fu._dvl_sh_agree == 0.0 and fu.dvl_contradicted_t == 1.0
+    for n in (1, 2):
+        fly_to(t, t + 0.5, 0.0, take=False); t += 0.5
+        fu.on_fix(fix(t, x), (1e-4, 1e-4))
+        assert fu._dvl_sh_agree == n and not fu.dvl_retaken
+    # the third in a row, refused by the gate (judged only): counted, not taken on it
+    fly_to(t, t + 0.5, 0.0, take=False); t += 0.5
+    fu.judge_dvl(fix(t, x), (1e-4, 1e-4))
+    assert fu._dvl_sh_agree == 3 and fu.dvl_contradicted_t == 1.0
+    fly_to(t, t + 0.5, 0.0, take=False); t += 0.5   # the fourth, applied: taken again
+    assert fu.on_fix(fix(t, x), (1e-4, 1e-4))
+    assert fu.dvl_contradicted_t is None and fu.dvl_retaken.startswith(
+        f"DVL taken again: 4 sonar fixes in a row to {t:.2f} s agree with its samples (the last "
+        f"a distance rate +0.00 m/s off, within 0.30), refused since the sonar's verdict of "
+        f"1.00 s against it (a rate +0.50 m/s off)")
+    assert fu.on_dvl(DvlSample(t + 0.02, 0.0, 0.0, 0.0, valid=True))   # taken, as always
+    assert fu._dvl_ref_t == t and fu._dvl_against_run == 0.0
+
+
+def test_a_lost_lock_or_an_impossible_sample_starts_the_dvl_retest_again():
+    fu = WallEstimator()
+    fu.set_vehicle_bounds(*vehicle_velocity_bounds(NominalModel.from_params()))
+    fu._dvl_against_t = 1.0   # (the sonar's verdict in force)
+    assert not fu.on_dvl(DvlSample(2.0, 0.1, 0.0, 0.0, valid=True))
+    assert fu._dvl_sh_t == 2.0 and fu._dvl_sh_rate == pytest.approx(-0.1)
+    assert not fu.on_dvl(DvlSample(2.5, 0.1, 0.0, 0.0, valid=True))
+    assert fu._dvl_sh_s == pytest.approx(-0.05)
+    assert not fu.on_dvl(DvlSample(2.4, 0.3, 0.0, 0.0, valid=True))   # older: not summed
+    assert fu._dvl_sh_t == 2.5 and fu._dvl_sh_s == pytest.approx(-0.05)
+    assert not fu.on_dvl(DvlSample(2.6, 0.1, 0.0, 0.0, valid=False))  # a lost lock
+    assert fu._dvl_sh_t == 0.0
+    assert not fu.on_dvl(DvlSample(2.7, 0.1, 0.0, 0.0, valid=True))
+    assert fu._dvl_sh_t == 2.7 and fu._dvl_sh_s == 0.0 and fu._dvl_sh_ref_t == 0.0
+    assert not fu.on_dvl(DvlSample(2.8, 12.0, 0.0, 0.0, valid=True))  # beyond the vehicle
+    assert fu._dvl_sh_t == 0.0
 
 
 def test_a_slow_dvl_bias_flies_the_same_per_tick_and_through_the_quiet_tick():

@@ -234,6 +234,17 @@ class Engine(ModeLadder, ControlLaws, Perception, LostWall, Evasion, Ident, Watc
             self._alert("warning", f"{fu.last_dvl_refusal} ({fu.dvl_refused} so far): held "
                                    f"as a lost ping")
 
+    def _dvl_retaken(self) -> None:
+        """The sonar's fixes took again the DVL its verdict refused (core.fusion,
+        ``WallEstimator._retest_dvl``): a warning with the fusion's reason (its words then
+        emptied); a latched FAILSAFE stays until the operator's arm, now with the DVL live."""
+        fu = self.fusion
+        ms = self.mode_state
+        latched = ms.mode == FAILSAFE and ms.failsafe.latched
+        self._alert("warning", fu.dvl_retaken + ("; the FAILSAFE stays latched until the "
+                                                 "operator's arm" if latched else ""))
+        fu.dvl_retaken = ""
+
     @property
     def armed(self) -> bool:
         """The core is armed: by its operator (``arm``), and the link still reports armed."""
@@ -499,6 +510,8 @@ class Engine(ModeLadder, ControlLaws, Perception, LostWall, Evasion, Ident, Watc
         applied = self.fusion.on_fix(fix, fix_var) if fix.accepted and (apply or turned) else False
         if apply and not fix.accepted and contradicts(self, fix):   # (a good fix refused for
             self.fusion.judge_dvl(fix, fix_var)   # its innovation: the sonar's word on the DVL)
+        if self.fusion.dvl_retaken:   # (the fixes re-tested a refused DVL and took it again)
+            self._dvl_retaken()
         if applied and fr is None:
             self._scan_fix_applied(fix, fix_var)
         self.last_fix = fix

@@ -37,6 +37,8 @@ from typing import Any
 
 import numpy as np
 
+from core.fusion import DVL_RETEST_STATE
+
 #: the schema version of :class:`EngineState` (a recording with another one is refused)
 STATE_VERSION = 3   # 2: the mode machine's state one record, mode_state; 3: WALL END's runs in time
 
@@ -145,6 +147,8 @@ NOT_STATE: dict[str, dict[str, tuple[str, str]]] = {
         "dvl_refused": (EPHEMERAL, "the DVL's physics gate's refusals counted (display and "
                                    "alerts; a key added after STATE_VERSION 3's recordings)"),
         "last_dvl_refusal": (EPHEMERAL, "the DVL's physics gate's last refusal (display)"),
+        "dvl_retaken": (EPHEMERAL, "why the re-test took the DVL again: the engine's alert "
+                                   "empties it the tick it is set"),
     },
     "detector": {
         "_compare_fits": (CONFIG, "whether the alternative fits run: display only"),
@@ -397,7 +401,8 @@ def snapshot(engine: Any) -> EngineState:
 ADDED_SINCE = {"engine": {"_corner_run": None, "_pre_turn": None, "_detector_change": None},
                "detector._gate": {"_gated": []},
                "fusion": {"_dvl_against_run": 0.0, "_dvl_against_t": 0.0,
-                          "_dvl_against_rate": 0.0, "_dvl_ref_t": 0.0, "_dvl_ref_d": 0.0}}
+                          "_dvl_against_rate": 0.0, "_dvl_ref_t": 0.0, "_dvl_ref_d": 0.0,
+                          **dict.fromkeys(DVL_RETEST_STATE, 0.0)}}
 
 
 def restore(engine: Any, state: EngineState) -> None:

@@ -56,10 +56,19 @@ class Watchdog:
                 if dev not in alerted:
                     alerted.add(dev)
                     self._alert("warning", f"{dev} stale ({age:.2f} s)" if last is not None else f"no {dev} data")
-                return f"navigation stale: {dev} " + (f"{age:.2f} s old" if last is not None else "never received")
+                return (f"navigation stale: {dev} "
+                        + (f"{age:.2f} s old" if last is not None else "never received")
+                        + self._stale_because(dev))
             if dev in alerted:
                 alerted.discard(dev)
         return None
+
+    def _stale_because(self, dev: str) -> str:
+        """What made the stale navigation device ``dev`` stale when this core did (its words
+        for the FAILSAFE's reason, "" otherwise): a DVL whose samples the sonar's verdict
+        refuses (core.fusion: ``WallEstimator.dvl_verdict_words``)."""
+        words = self.fusion.dvl_verdict_words() if dev == "dvl" else ""
+        return f", its samples refused: {words}" if words else ""
 
     def _nav_stale(self, dev: str, t: float) -> bool:
         """The navigation device ``dev`` older than ``nav_stale_timeout_s`` (counted from
