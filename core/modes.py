@@ -94,10 +94,13 @@ IDENT      the identification manoeuvre (:mod:`core.manoeuvre`, for ``sonarservo
            ``hold_depth``, the default, the heave row holds z_d outside the heave block;
            fixes are still fused but change no mode). Back to SEARCHING (station keeping)
            when the plan is complete, on ``ident_stop``, or when an accepted fix or the
-           estimate puts the wall nearer
+           estimate (valid: x; dead-reckoned past its fix's age, as in LOST WALL: x - 2
+           sigma_x) puts the wall nearer
            than ``min_standoff_m`` + ``IDENT_CLEARANCE_M`` (0.5 m). Refused in DISARMED,
-           FAILSAFE, TOO NEAR and CORNER; a stale navigation, a link down, ``stop`` and
-           ``disarm`` act as in every mode. Progress: telemetry ``ident``.
+           FAILSAFE, TOO NEAR and CORNER, and when a wall seen since arming is placed by
+           neither a recent fix nor the estimate (no dead reckoning); a stale navigation, a
+           link down, ``stop`` and ``disarm`` act as in every mode. Progress: telemetry
+           ``ident``.
 FAILSAFE   navigation stale (DVL, gyro or depth older than ``nav_stale_timeout_s``) or a link
            disconnected for ``link_down_timeout_s``: *kept clear of the wall on the sonar*
            while it has a fix accepted within ``lost_wall_timeout_s`` (and, at the start,
@@ -407,7 +410,7 @@ TRANSITIONS: tuple[Transition, ...] = (
                does='zero thrust, the link disarmed, latched',
                sketch='stop', frm_text='any mode', guard='_cmd_stop'),
     Transition((M.SEARCHING, M.SERVOING, M.WALL_END, M.LOST_WALL), M.IDENT, 'command',
-               when='the `ident` command (refused DISARMED, in FAILSAFE, TOO NEAR, CORNER, or with the wall within the clearance)',
+               when='the `ident` command (refused DISARMED, in FAILSAFE, TOO NEAR, CORNER, with the wall within the clearance, or with a wall seen since arming that neither a recent fix nor the estimate places: "the wall\'s distance unknown")',
                does='the identification manoeuvre (`core/manoeuvre.py`): open-loop scripted thrust at the time since the start; outside the heave block the heave row holds z_d (`hold_depth`, default true); fixes are fused but change no mode',
                sketch='ident (not with the wall within 1.5 m)', frm_text='SEARCHING, SERVOING, WALL END, LOST WALL (armed)', guard='_start_ident'),
     Transition((M.IDENT,), M.SEARCHING, 'command',
@@ -491,7 +494,7 @@ TRANSITIONS: tuple[Transition, ...] = (
                guard='evasion_hold_nearing', enter='note_hold_nearing', level='alarm',
                alert_text='{reason}'),
     Transition((M.IDENT,), M.SEARCHING, 'ident',
-               when='an accepted fix, a strong fix the gate rejected for contradicting the estimate, or the estimate with the wall nearer than `min_standoff_m` + `IDENT_CLEARANCE_M` (0.5 m): "wall 1.3 m away: identification stopped"',
+               when='an accepted fix, a strong fix the gate rejected for contradicting the estimate, or the estimate (valid: x; dead-reckoned: x - 2 sigma_x) with the wall nearer than `min_standoff_m` + `IDENT_CLEARANCE_M` (0.5 m): "wall 1.3 m away: identification stopped"',
                does='station keeping; STOP, disarm, a stale navigation or a link down act as in every mode',
                sketch='wall nearer than 1.5 m', guard='ident_wall_near', settles=True),
     Transition((M.IDENT,), M.SEARCHING, 'ident',

@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 
-from core.control import saturate
+from core.control import nearest_wall_py as nearest_wall, saturate
 from core.fusion import Estimate
 from core.manoeuvre import ident_step, ident_thrust, parse_ident
 from core.modes import CORNER, DISARMED, FAILSAFE, IDENT, TOO_NEAR
@@ -24,16 +24,48 @@ class Ident:
         """The wall's distance, m, when a fix captured at ``since`` or later, accepted or a
         strong one the gate rejected for contradicting the estimate (``ladder.contradicts``:
         the sonar sees a wall the estimate does not, as when the DVL misreads the script's
-        surge), or the (valid) estimate, puts it nearer than ``min_standoff_m`` +
-        ``IDENT_CLEARANCE_M``; else None."""
+        surge), or the estimate (:meth:`_ident_estimate_wall`), puts it nearer than
+        ``min_standoff_m`` + ``IDENT_CLEARANCE_M``; else None."""
         near = math.inf
         fix = self.last_fix
         if (fix is not None and fix.t >= since and math.isfinite(fix.x)
                 and (fix.accepted or contradicts(self, fix))):
             near = fix.x
-        if est is not None and est.valid and math.isfinite(est.x):
-            near = min(near, float(est.x))
+        near = min(near, self._ident_estimate_wall(est))
         return near if near < self.config.min_standoff_m + IDENT_CLEARANCE_M else None
+
+    @staticmethod
+    def _ident_estimate_wall(est: Estimate | None) -> float:
+        """The estimate's word on the wall's distance, m, for IDENT's start and guard: x while
+        the estimate is valid (its sigma the last fix's noise: where a healthy IDENT always
+        stopped); past the fix's age, on dead reckoning (LOST WALL: the sonar blank, the DVL
+        and gyro live), ``x - 2 sigma_x`` (:func:`core.control.nearest_wall`, as the standoff
+        rules take it: nearer the longer it coasts); inf when it says nothing (no wall seen,
+        no dead reckoning)."""
+        if est is None or not math.isfinite(est.x):
+            return math.inf
+        if est.valid:
+            return float(est.x)
+        if est.dead_reckoning:
+            near = nearest_wall(est.x, est.var_x)
+            if math.isfinite(near):
+                return near
+        return math.inf
+
+    def _ident_wall_unknown(self, est: Estimate | None, since: float) -> str | None:
+        """Why IDENT may not start on what is known of the wall (None: it may): a wall seen
+        since arming (the estimate's x a number) that neither a fix captured at ``since`` or
+        later nor the estimate (valid or dead-reckoned) places now, as when the DVL or the
+        gyro is lost too in LOST WALL: the script's doublets would fly blind towards it. (No
+        wall seen since arming, as an identification trial far from any wall: it may start,
+        its guard stopping it on the first fix within the clearance.)"""
+        if est is None or not math.isfinite(est.x) or est.valid or est.dead_reckoning:
+            return None
+        fix = self.last_fix
+        if fix is not None and fix.t >= since and math.isfinite(fix.x) and fix.accepted:
+            return None
+        return (f"the wall's distance unknown: no accepted fix for {self.fusion.fix_age(self.t):.1f} s "
+                f"and no dead reckoning ({est.status})")
 
     def _ident_control(self, est: Estimate) -> np.ndarray:
         """IDENT's thrust: the plan's open-loop script at the time since the start
@@ -76,7 +108,11 @@ class Ident:
             plan = parse_ident({**self.config.ident.as_dict(), **over})
         except ValueError as exc:
             return {"ok": False, "op": "ident", "error": f"plan: {exc}"}
-        near = self._ident_wall(self.estimate, self.t - self.config.lost_wall_timeout_s)
+        since = self.t - self.config.lost_wall_timeout_s
+        unknown = self._ident_wall_unknown(self.estimate, since)
+        if unknown is not None:
+            return {"ok": False, "op": "ident", "error": f"identification manoeuvre refused: {unknown}"}
+        near = self._ident_wall(self.estimate, since)
         if near is not None:
             return {"ok": False, "op": "ident", "error": (
                 f"identification manoeuvre refused: wall {near:.1f} m away, nearer than "
@@ -114,7 +150,7 @@ def in_ident(e, s: Situation) -> str | None:
 @guard
 def ident_wall_near(e, s: Situation) -> str | None:
     """An accepted fix since the start, a strong one contradicting the estimate, or the
-    estimate, puts the wall within the clearance."""
+    estimate (valid: x; dead-reckoned: x - 2 sigma_x), puts the wall within the clearance."""
     near = e._ident_wall(s.est, e.mode_state.ident.t0)
     return f"wall {near:.1f} m away: identification stopped" if near is not None else None
 
