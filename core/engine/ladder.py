@@ -484,13 +484,21 @@ class ModeLadder:
 
 
 def contradicts(e, fix) -> bool:
-    """``fix`` a strong one (at least ``STRONG_FIX_FACTOR`` x the detector's
-    ``min_inliers``, a finite pose) that the gate rejected only for disagreeing with the
-    estimate (its innovation or its jump: ``COMPARISON_REJECTIONS``): a good fix on its own,
-    a sonar that sees a wall the estimate does not."""
+    """``fix`` a strong one (at least ``STRONG_FIX_FACTOR`` x the ``min_inliers`` it was
+    judged with, :func:`judged_min_inliers`; a finite pose) that the gate rejected only for
+    disagreeing with the estimate (its innovation or its jump: ``COMPARISON_REJECTIONS``): a
+    good fix on its own, a sonar that sees a wall the estimate does not."""
     return (not fix.accepted and fix.reason.startswith(COMPARISON_REJECTIONS)
-            and fix.inliers >= STRONG_FIX_FACTOR * e.detector.config.min_inliers
+            and fix.inliers >= STRONG_FIX_FACTOR * judged_min_inliers(e)
             and math.isfinite(fix.x) and math.isfinite(fix.psi))
+
+
+def judged_min_inliers(e) -> int:
+    """The inlier floor the engine's fixes are judged with: a scanning sonar's sweep,
+    ``scan.min_points`` (``Scanning._end_sweep``'s ``min_inliers``: a Ping360 sweep has ~14
+    returns, never 2 x the imaging detector's 20); an imaging frame's (or a detection's), the
+    detector's ``min_inliers``. The sonar is a scanning one once it has sent a beam."""
+    return e.config.scan.min_points if e.sonar_beams else e.detector.config.min_inliers
 
 
 # -- 1. disarmed ----------------------------------------------------------------------------
