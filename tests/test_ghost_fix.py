@@ -201,8 +201,9 @@ def test_the_gates_comparison_reasons_are_the_ones_the_rule_reads():
 
 
 def test_contradicts_a_strong_fix_rejected_for_disagreeing_only():
-    class E:   # (what contradicts reads of the engine)
+    class E:   # (what contradicts reads of the engine: an imaging sonar, no beam)
         detector = WallDetector(DetectorConfig())
+        sonar_beams = 0
     strong = STRONG_FIX_FACTOR * DetectorConfig().min_inliers
     assert contradicts(E, _fix(inliers=strong))
     assert contradicts(E, _fix(inliers=strong, reason="jump 1.20 m > 0.50 m"))

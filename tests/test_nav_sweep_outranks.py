@@ -67,3 +67,24 @@ def test_an_imaging_sonars_fixes_keep_the_imaging_floor():
     sim, link, cfg = build(parse_scenario(BUILTINS["paper-calm"], "paper-calm", "test"), 1, "fix")
     eng = Engine(link, cfg)
     assert judged_min_inliers(eng) == eng.detector.config.min_inliers == 20
+
+
+def test_the_innovation_gates_run_is_one_rule_for_frames_and_sweeps():
+    # core.detect.gating.innovation_run: FixGate._innovation_run (an imaging frame's) and
+    # Scanning._reacquire (a sweep's) both extend their run by it: a fix agrees with the one
+    # before on its distance (max_jump_x_m) and on its angle's innovation (max_jump_psi_deg),
+    # so a vehicle yawing under a wrong estimate's constant angle error keeps the run going
+    from core.detect.config import DetectorConfig
+    from core.detect.gating import FixGate, innovation_run
+    cfg = DetectorConfig()
+    lim = math.radians(cfg.max_jump_psi_deg)
+    run = []
+    for k in range(3):   # the fixes' own angles 2 lim apart, the innovation the same
+        run = innovation_run(cfg, run, 2.0, 0.3, (2.0, 0.3 + 2 * k * lim, 0.3))
+    assert len(run) == 3
+    assert len(innovation_run(cfg, run, 2.0 + 2 * cfg.max_jump_x_m, 0.3, (0.0, 0.3))) == 1
+    assert len(innovation_run(cfg, run, 2.0, 0.3 + 2 * lim, (2.0, 0.3 + 2 * lim))) == 1
+    gate = FixGate()   # the frames': accepted once more than reacquire_frames agree
+    took = [gate._innovation_run(cfg, 2.0, 0.3 + 0.1 * k, 0.1 * k)
+            for k in range(cfg.reacquire_frames + 1)]
+    assert took == [False] * cfg.reacquire_frames + [True]

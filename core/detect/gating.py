@@ -106,12 +106,23 @@ class FixGate:
         before the innovation gate (too few points, no fit) neither count nor break the run;
         one the innovation gate passes ends it (it agrees with the estimate)."""
         d = wrap(psi - ref_psi)
-        run = self._gated
-        if run and (abs(x - run[-1][0]) > cfg.max_jump_x_m
-                    or abs(wrap(d - run[-1][2])) > math.radians(cfg.max_jump_psi_deg)):
-            run = []
-        self._gated = run + [(x, psi, d)]
+        self._gated = innovation_run(cfg, self._gated, x, d, (x, psi, d))
         if cfg.reacquire_frames and len(self._gated) > cfg.reacquire_frames:
             self._gated = []
             return True
         return False
+
+
+def innovation_run(cfg: DetectorConfig, run: list, x: float, d: float, entry: tuple) -> list:
+    """The run of fixes refused by the innovation gate alone, with the fix ``entry`` (its
+    distance ``x`` m first, its angle's innovation ``d`` rad last: ``psi`` less the
+    prediction's) added: on the run when it agrees with the one before it, the distance within
+    ``max_jump_x_m`` and the angle's innovation within ``max_jump_psi_deg`` (a wrong
+    estimate's error in angle stays while the vehicle yaws, the fixes' own angles do not),
+    else beginning a new one. The one rule of the innovation gate's re-acquisition, for an
+    imaging frame (:meth:`FixGate._innovation_run`) and a scanning sonar's sweep
+    (``core.engine.scanning``'s ``Scanning._reacquire``); each caller counts the run."""
+    if run and (abs(x - run[-1][0]) > cfg.max_jump_x_m
+                or abs(wrap(d - run[-1][-1])) > math.radians(cfg.max_jump_psi_deg)):
+        run = []
+    return run + [entry]

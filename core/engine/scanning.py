@@ -36,6 +36,7 @@ import math
 
 import numpy as np
 
+from core.detect.gating import innovation_run
 from core.detect.scan import (GRAD, Odometry, Return, ScanPlan, ScanPlanner, beam_origins, deskew,
                               end_beams, first_return, nearest_edge, sweep_time_s)
 from core.fossen import wrap
@@ -206,7 +207,8 @@ class Scanning:
             self._alert("warning", f"sonar sweep at {t_ref:.2f} s rejected: {exc}")
             return
         judged = fix
-        fix = self._reacquire(fix, pts, t_ref, brg, r_max, n_end, rays)
+        fix = self._reacquire(fix, pts, t_ref, brg, r_max, n_end, rays,
+                              pred[1] if pred is not None else math.nan)
         self.sweeps += 1
         # "beam": the beams keep the estimate; the sweep restarts it only when they have not,
         # or when it disputes the estimate they keep (_sweep_disputes)
@@ -246,21 +248,20 @@ class Scanning:
             fix.psi - pred[1])) > math.radians(dcfg.max_jump_psi_deg))
 
     def _reacquire(self, fix, pts, t_ref: float, brg, r_max: float, n_end: int | None = None,
-                   rays=None):
-        """The detector's re-acquisition rule for the innovation gate: when
+                   rays=None, pred_psi: float = math.nan):
+        """The detector's re-acquisition rule for the innovation gate
+        (:func:`core.detect.gating.innovation_run`, the imaging frames' one rule): when
         ``reacquire_frames`` sweeps in a row are refused by the innovation gate alone and agree
-        with each other (within the jump limits), the dead-reckoned estimate is what is wrong
-        (its angle drifts when the vehicle rolls and pitches, which the yaw-rate integration does
-        not see), so the wall is taken as this sweep sees it, without the prediction."""
+        with each other (within the jump limits, the angle's innovation against the prediction's
+        ``pred_psi``), the dead-reckoned estimate is what is wrong (its angle drifts when the
+        vehicle rolls and pitches, which the yaw-rate integration does not see), so the wall is
+        taken as this sweep sees it, without the prediction."""
         dcfg = self.detector.config
         if fix.accepted or not fix.reason.startswith("innovation"):
             self._gated_run = []
             return fix
-        run = getattr(self, "_gated_run", [])
-        lim = math.radians(dcfg.max_jump_psi_deg)
-        if run and (abs(fix.x - run[-1][0]) > dcfg.max_jump_x_m or abs(wrap(fix.psi - run[-1][1])) > lim):
-            run = []
-        run.append((fix.x, fix.psi))
+        d = wrap(fix.psi - pred_psi) if math.isfinite(pred_psi) else fix.psi
+        run = innovation_run(dcfg, getattr(self, "_gated_run", []), fix.x, d, (fix.x, d))
         self._gated_run = run
         if not dcfg.reacquire_frames or len(run) < dcfg.reacquire_frames:
             return fix
