@@ -703,8 +703,9 @@ def _put_depth(st, s: DepthSample) -> None:
 #: bound on u, v, w (``DVL_FAST + axis``); beyond the acceleration bound since the last taken
 #: sample on u, v, w (``DVL_JUMP + axis``): :meth:`WallEstimator._dvl_refusal` words them
 DVL_PLAUSIBLE, DVL_NOT_FINITE, DVL_FAST, DVL_JUMP = 0, 1, 2, 5
-#: ... and contradicted by the sonar (``_DVL_AGAINST_T`` set: every sample refused)
-DVL_AGAINST = 8
+#: ... and contradicted by the sonar (``_DVL_AGAINST_T`` set: every sample refused); older
+#: than the last taken sample (out of order: its time would move the DVL's age back)
+DVL_AGAINST, DVL_OUT_OF_ORDER = 8, 9
 #: the sonar's word on the DVL (:meth:`WallEstimator._judge_dvl_by_fix`): fixes in a row
 #: that contradict the dead-reckoned distance the same way, each by more than this distance
 #: rate (m/s: 0.15 m between two 2 Hz fixes, 3 sigma of a good fix's noise), each at most
@@ -729,10 +730,14 @@ def dvl_plausible(st, t: float, u: float, v: float, w: float) -> int:
     Returns :data:`DVL_PLAUSIBLE` (0), or the first test failed: :data:`DVL_NOT_FINITE`,
     ``DVL_FAST + i`` (the speed bound, axis ``i`` of u, v, w; the three tested before any
     acceleration), ``DVL_JUMP + i`` (the acceleration bound), :data:`DVL_AGAINST` (the
-    sonar's fixes contradicted the DVL: :meth:`WallEstimator._judge_dvl_by_fix`). ``st`` is
-    not written."""
+    sonar's fixes contradicted the DVL: :meth:`WallEstimator._judge_dvl_by_fix`),
+    :data:`DVL_OUT_OF_ORDER` (``t`` before the last taken sample's: a sample delivered late;
+    taken, it would set the DVL's time back, and the acceleration bound would judge it on its
+    noise allowance alone). ``st`` is not written."""
     if not (math.isfinite(u) and math.isfinite(v) and math.isfinite(w)):
         return DVL_NOT_FINITE
+    if st[_HAS_DVL] != 0.0 and t < st[_DVL_T]:
+        return DVL_OUT_OF_ORDER
     if st[_DVL_AGAINST_T] != 0.0:   # (the sonar's fixes contradicted it: refused until reset)
         return DVL_AGAINST
     vel = (u, v, w)
@@ -742,7 +747,7 @@ def dvl_plausible(st, t: float, u: float, v: float, w: float) -> int:
     noise = st[_DVL_DV_NOISE]
     if st[_HAS_DVL] == 0.0 or noise == math.inf:   # (no last sample, or no gate set)
         return DVL_PLAUSIBLE
-    dt = t - st[_DVL_T]
+    dt = t - st[_DVL_T]   # (an older sample is out of order, above)
     dt = dt if dt > 0.0 else 0.0
     for i in range(3):
         if not abs(vel[i] - st[_DU + i]) <= st[_DVL_AMAX_U + i] * dt + noise:
@@ -1135,6 +1140,9 @@ class WallEstimator:
             return "DVL sample refused"
         if code == DVL_AGAINST:
             return f"DVL sample refused: {self.dvl_verdict_words()}"
+        if code == DVL_OUT_OF_ORDER:
+            return (f"DVL sample at {s.t:.3f} s refused: out of order (older than the last "
+                    f"taken, at {st[_DVL_T]:.3f} s)")
         i = code - DVL_JUMP if code >= DVL_JUMP else code - DVL_FAST
         axis, c = "uvw"[i], vel[i]
         if code < DVL_JUMP:

@@ -16,6 +16,8 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from core.control import NominalModel
 from core.engine import Engine
@@ -497,3 +499,76 @@ def test_a_slow_dvl_bias_flies_the_same_per_tick_and_through_the_quiet_tick():
     b = fly(16.0, dvl_bias(0.9, 2.0), quiet=True)
     assert a[4] == b[4]
     assert alert_texts(a[0]) == alert_texts(b[0])
+
+
+# -- DVL samples out of order ----------------------------------------------------------------
+
+@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(order=st.permutations(range(12)), u=st.lists(st.floats(-0.3, 0.3), min_size=12,
+                                                     max_size=12))
+def test_a_dvl_sample_older_than_the_last_taken_is_refused_as_out_of_order(order, u):
+    # before: an older sample was judged by the acceleration bound on its noise allowance
+    # alone (its dt clamped to 0) and, within it, taken: the DVL's time set back (its age,
+    # the hold timer) and its velocity of the past taken as the latest
+    fu = WallEstimator()
+    fu.set_vehicle_bounds(*vehicle_velocity_bounds(NominalModel.from_params()))
+    last = -math.inf
+    for k in order:   # 12 samples 0.2 s apart, delivered shuffled
+        t = 0.2 * (k + 1)
+        refused = fu.dvl_refused
+        taken = fu.on_dvl(DvlSample(t, u[k], 0.0, 0.0, valid=True))
+        if t < last:
+            assert not taken and fu.dvl_refused == refused + 1
+            assert fu.last_dvl_refusal == (f"DVL sample at {t:.3f} s refused: out of order "
+                                           f"(older than the last taken, at {last:.3f} s)")
+        if taken:
+            assert t >= last
+            last = t
+        assert fu._dvl.t == last if math.isfinite(last) else fu._dvl is None
+
+
+def dvl_late(every: int, by: int = 1):
+    """Every ``every``-th valid DVL sample delivered ``by`` samples late (after the newer
+    ones: out of order), its own time kept."""
+    held, n = [], [0]
+
+    def change(eng, samples):
+        out = []
+        for s in samples:
+            if type(s) is DvlSample:
+                n[0] += 1
+                if n[0] % every == 0 and s.t > 5.0:
+                    held.append((n[0] + by, s))
+                    continue
+                out.append(s)
+                for h in [h for h in held if h[0] <= n[0]]:   # (after the newer one)
+                    held.remove(h)
+                    out.append(h[1])
+                continue
+            out.append(s)
+        return out
+    return change
+
+
+@pytest.mark.parametrize("quiet", [False, True])
+def test_late_dvl_samples_in_a_current_are_dropouts_not_navigation(quiet):
+    # every 4th DVL sample from 5 s delivered after the next, in 0.1 m/s into the wall.
+    # Before (fd9ce2e): all 31 taken, each setting the DVL's time back. Now each is refused
+    # as out of order (a dropout: the DVL's age from the newer one), the flight in SERVOING
+    # as without them, no FAILSAFE, no contact, per tick and through the quiet tick alike
+    eng, sim, closest, _, ticks = fly(30.0, dvl_late(4), quiet=quiet)
+    assert not sim.contacts and closest > 1.3
+    assert FAILSAFE not in {m for m, _ in ticks}
+    assert eng.fusion.dvl_refused > 20
+    assert any("out of order (older than the last taken" in t for t in alert_texts(eng))
+    assert fly_same_as(ticks, quiet)
+
+
+_LATE_TICKS = {}
+
+
+def fly_same_as(ticks, quiet):
+    """The per-tick and the quiet tick's flights alike (whichever comes second compares)."""
+    other = _LATE_TICKS.get(not quiet)
+    _LATE_TICKS[quiet] = ticks
+    return other is None or other == ticks
