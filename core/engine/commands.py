@@ -12,7 +12,7 @@ import numpy as np
 from core.control import check_standoff
 from core.validate import ParameterError
 from core.jsonable import jsonable
-from core.modes import ARM_FROM, DISARMED, FAILSAFE, IDENT, SEARCHING, WALL_MODES
+from core.modes import ARM_FROM, DISARMED, FAILSAFE, IDENT, SEARCHING
 from core.engine.defaults_file import defaults_toml
 from core.engine.config import DETECTOR_KEYS, GAIN_KEYS, SETPOINT_KEYS
 
@@ -237,27 +237,44 @@ class Commands:
                 applied[key] = getattr(self.detector.config, key)
         return applied
 
+    def _steers_on_fixes(self) -> bool:
+        """Whether the mode in force steers on the sonar's fixes, so that a detector change
+        that loses the wall is refused (:meth:`_detector_blinds`): every mode whose control
+        law (:data:`core.engine.laws.CONTROL_LAWS`, the mode table's map) is not the zero law,
+        a FAILSAFE while it keeps clear of a wall (its ``keep_clear`` sub-state: on the
+        sonar, waiting for the sonar's next fix, the lost-wall hold-off or its guarded zero;
+        not the latched zero of ``stop`` or a fault). So the wall modes, SEARCHING's station
+        keeping (its next fix is the wall's), LOST WALL (re-acquired on the next fix) and
+        IDENT (its guard reads the fixes)."""
+        ms = self.mode_state
+        if self.control_laws[ms.mode] == "_law_zero":
+            return False
+        return ms.mode != FAILSAFE or ms.failsafe.keep_clear is not None
+
     def _detector_blinds(self, det, det_changes: dict) -> str | None:
-        """While a wall is followed (a wall mode, :data:`core.modes.WALL_MODES`): the new
+        """While the mode steers on the sonar's fixes (:meth:`_steers_on_fixes`): the new
         detector settings ``det`` tried on what the sonar last showed, and why they are refused
         if the wall's fix disappears with them (None: kept). Tried in a throwaway detector
         (``det``'s own generators, no gate history: the engine's detector is untouched):
 
         - the latest imaging frame (``Engine.latest_frame``, mount-corrected), when its fix was
-          accepted and it is no older than ``lost_wall_timeout_s``: detected again with ``det``;
+          accepted: detected again with ``det``;
         - else the last accepted fix's own figures (its points, inliers and inlier ratio:
           a detection without an image, a scanning sonar's sweep) judged by ``det``'s gates.
 
-        No such evidence (none recent, or not following a wall): kept, and LOST WALL's reason
-        will name the change (:meth:`detector_change_note`)."""
-        if self.mode not in WALL_MODES:
+        Whatever their age: in SERVOING they are fresh; in LOST WALL (or the navigation
+        FAILSAFE waiting for the sonar) they are the wall the mode holds on and waits to see
+        again, which a change that loses it would never give back.
+        No such evidence (no fix accepted since the detector last forgot its wall, or not
+        steering on fixes): kept, and the reason of LOST WALL or of the navigation FAILSAFE's
+        zero thrust will name the change (:meth:`detector_change_note`)."""
+        if not self._steers_on_fixes():
             return None
         from core.detect import WallDetector
         from core.detect.gating import FixGate
-        horizon = self.config.lost_wall_timeout_s
         frame = self._frame
         what = _settings(det, det_changes)
-        if frame is not None and frame[2].accepted and self.t - frame[1].t <= horizon:
+        if frame is not None and frame[2].accepted:
             old = frame[2]
             try:
                 trial = WallDetector(det, compare_fits=False).detect(frame[1])
@@ -268,7 +285,7 @@ class Commands:
             seen = f"the latest frame at {frame[1].t:.2f} s"
         else:
             old = self.detector.last_accepted
-            if old is None or not self.t - old.t <= horizon:
+            if old is None:
                 return None
             N = max(len(old.points), old.inliers)
             reason = FixGate().judge(det, N, old.inliers, old.inlier_ratio, old.x, old.psi, None)

@@ -70,15 +70,16 @@ class Watchdog:
 
     def _sonar_cannot_keep_clear(self, s: Situation, link: bool = False) -> str | None:
         """Why a navigation FAILSAFE cannot keep clear of the wall on the sonar (None: it
-        can): no fix accepted within ``lost_wall_timeout_s`` (the estimate's fix age), or no
-        wall (x, psi) to hold off; with ``link`` (the FAILSAFE's start) also the sonar's
+        can): no fix accepted within ``lost_wall_timeout_s`` (the estimate's fix age; a change
+        of the detector's settings since that fix named, as LOST WALL's reason names it:
+        ``Commands.detector_change_note``), or no wall (x, psi) to hold off; with ``link`` (the FAILSAFE's start) also the sonar's
         link disconnected (later its fixes' age says so)."""
         if link and "sonar" in self._down_since:
             return "the sonar's link down"
         age = s.fix_age
         if not age <= self.config.lost_wall_timeout_s:
             return ("no sonar fix since arming" if not math.isfinite(age)
-                    else f"no accepted sonar fix for {age:.1f} s")
+                    else f"no accepted sonar fix for {age:.1f} s" + self.detector_change_note(age))
         est = s.est
         if not (math.isfinite(est.x) and math.isfinite(est.psi)):
             return "no wall estimate"
