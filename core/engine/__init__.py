@@ -42,6 +42,7 @@ import numpy as np
 from core.actuator_monitor import SurgeResponseMonitor, surge_step_sonar
 from core.control import SATURATION_FLAGS, NominalModel, WallFollower, thrust_sent
 from core.detect import WallDetector, WallFix, WallLine
+from core.fossen import wrap
 from core.fusion import ConsistencyMonitor, Estimate, WallEstimator
 from core.limits import vehicle_velocity_bounds
 from core.link import Link
@@ -475,6 +476,21 @@ class Engine(ModeLadder, ControlLaws, Perception, LostWall, Evasion, Ident, Watc
             return
         self._take_fix(fix, fr)
 
+    def _judges_dvl(self, fix: WallFix) -> bool:
+        """Whether a fix the gate refused may give the sonar's word on the DVL
+        (``WallEstimator.judge_dvl``): a strong one refused only for disagreeing with the
+        estimate (``ladder.contradicts``) that is a fix of the wall being followed: not in
+        CORNER (the turn re-references the estimate to the new wall while the detector still
+        fits the old one: the innovation is the corner's, not the DVL's), and its angle within
+        ``max_jump_psi_deg`` of the estimate's at its capture (a fix of another wall, the one
+        turned from within a turn's revert window or a ghost across the way, says nothing of
+        the distance rate the DVL gives along this wall's normal)."""
+        if not contradicts(self, fix) or self.mode_state.mode == CORNER:
+            return False
+        psi_est = self.fusion.predicted_at(fix.t)[1]
+        return (math.isfinite(psi_est) and abs(wrap(fix.psi - psi_est))
+                <= math.radians(self.detector.config.max_jump_psi_deg))
+
     def _take_fix(self, fix: WallFix, fr: SonarFrame | SonarDetection | None,
                   apply: bool = True) -> None:
         """A fix of an imaging frame ``fr`` (of a detection made without an image, or of a
@@ -497,7 +513,7 @@ class Engine(ModeLadder, ControlLaws, Perception, LostWall, Evasion, Ident, Watc
                 fix = self._turn_onto(fix, turn)
                 turned = True
         applied = self.fusion.on_fix(fix, fix_var) if fix.accepted and (apply or turned) else False
-        if apply and not fix.accepted and contradicts(self, fix):   # (a good fix refused for
+        if apply and not fix.accepted and self._judges_dvl(fix):   # (a good fix refused for
             self.fusion.judge_dvl(fix, fix_var)   # its innovation: the sonar's word on the DVL)
         if applied and fr is None:
             self._scan_fix_applied(fix, fix_var)
