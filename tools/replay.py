@@ -35,8 +35,11 @@ the alert texts that quote a link's age (the health is recorded when a flag chan
 at every look), and anything on a frame the recorder dropped (the report says how many).
 
 A damaged file (:mod:`core.recording.reader`) replays past its damage: a frame whose image
-does not decode (or a sample that does not) is skipped, as a frame the sonar did not deliver
-would be, and named with the file, its time and what was wrong; the report counts them
+does not decode (or a sample that does not), or a frame that decodes outside the bounds a
+sonar driver and the engine's detector hold every frame to (:func:`core.limits.
+check_sonar_frame`: a bin size, a range, bearings no sonar gives), is skipped, as a frame the
+sonar did not deliver would be, and named with the file, its time and what was wrong (for a
+bound: the channel, the field, its value and the bound); the report counts them
 (``frames_damaged``, ``samples_damaged``) and lists every damaged part read past (``damage``).
 Ticks lost with a damaged chunk are left out of the comparison, which then pairs the rest by
 time (``ticks_unpaired``).
@@ -60,6 +63,7 @@ from numba import njit
 from core.clock import warm_engine
 from core.engine.stretch import BREAK_HEALTH, quiet_tick_nb, stretch_enabled
 from core.jsonable import jsonable
+from core.limits import check_sonar_frame
 from core.recording import codec
 from core.recording.base import EngineRecorder
 from core.recording import schemas as S
@@ -183,7 +187,7 @@ def _load_inputs(path: str | Path) -> Inputs:
                     img, image = image, None
                     if img is None:
                         raise ValueError("its image is not in the recording (lost with a damaged record)")
-                    cur.samples.append(codec.frame_from_json(d, img))
+                    cur.samples.append(_bounded_frame(codec.frame_from_json(d, img), topic))
                 else:
                     cur.samples.append(codec.sample_from_json(name, d))
             except (ValueError, KeyError, TypeError, AttributeError) as exc:
@@ -238,6 +242,18 @@ def _load_inputs(path: str | Path) -> Inputs:
             [tk for tk in ticks if ticks_rec and tk.t <= ticks_rec[-1].get("t", -math.inf)]
     return Inputs(config, float(config.get("t", 0.0)), ticks, first, ticks_rec, fixes_rec, rec.cut,
                   damage, state)
+
+
+def _bounded_frame(frame: Any, topic: str) -> Any:
+    """A recorded sonar frame within the bounds every sonar driver holds a frame to at the
+    device boundary, and the engine's detector again before any work on it
+    (:func:`core.limits.check_sonar_frame`: its image's size, bearings, bin size, ranges):
+    the frame, else :class:`core.limits.OutOfBounds` naming the channel, the field, its
+    value and the bound (its time is the damage line's). Such a frame is none a sonar
+    delivered (another tool's writer, an edit): it is skipped and named as a frame that does
+    not decode is, not handed to an engine that would refuse it unseen by the report."""
+    check_sonar_frame(frame, topic)
+    return frame
 
 
 def _why(exc: BaseException) -> str:
