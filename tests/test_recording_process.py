@@ -261,6 +261,9 @@ def test_a_forked_child_holds_none_of_its_parents_files_and_writes_what_a_starte
     from core.recording import process
     if not sys.platform.startswith("linux"):
         pytest.skip("the child is forked on Linux only")
+    # (the fork itself: whether a thread left by another test would make it start the child
+    # instead is test_the_child_is_started_not_forked_while_another_thread_runs's)
+    monkeypatch.setattr(process, "_may_fork", lambda: process.FORK)
     r, w = os.pipe()
     try:
         forked = ProcessRecorder(tmp_path / "forked.mcap")
@@ -280,6 +283,37 @@ def test_a_forked_child_holds_none_of_its_parents_files_and_writes_what_a_starte
     _record(started, 1.0)
     assert started._proc.returncode == 0
     assert _messages(tmp_path / "forked.mcap") == _messages(tmp_path / "started.mcap")
+
+
+def test_the_child_is_started_not_forked_while_another_thread_runs():
+    """A fork copies the locks other threads hold (an output buffer's, a handler's) into a
+    child that would wait on them for ever: in a fresh process (no thread of pytest's) the
+    recorder's child is forked while the process has no other Python thread, and started
+    (``python -S -c _BOOT``) while a thread runs, as the console's and the live core's do."""
+    import subprocess
+    import sys
+    from pathlib import Path
+    if not sys.platform.startswith("linux"):
+        pytest.skip("the child is forked on Linux only")
+    code = ("import threading\n"
+            "from core.recording import process\n"
+            "def kind():\n"
+            "    child = process._Child()\n"
+            "    forked = isinstance(child.proc, process._Forked)\n"
+            "    child.discard()\n"
+            "    return 'forked' if forked else 'started'\n"
+            "alone = kind()\n"
+            "stop = threading.Event()\n"
+            "worker = threading.Thread(target=stop.wait)\n"
+            "worker.start()\n"
+            "beside = kind()\n"
+            "stop.set()\n"
+            "worker.join()\n"
+            "print(alone, beside, kind())\n")
+    out = subprocess.run([sys.executable, "-c", code], cwd=Path(__file__).resolve().parents[1],
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == ["forked", "started", "forked"]
 
 
 def test_a_parent_that_dies_mid_run_leaves_a_finished_file(tmp_path):

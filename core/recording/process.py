@@ -408,6 +408,17 @@ _BOOT = ("import sys; core = type(sys)('core'); core.__path__ = [{core!r}]; sys.
 FORK = sys.platform.startswith("linux")
 
 
+def _may_fork() -> bool:
+    """Whether the child may be forked now: :data:`FORK`, and no Python thread but the caller
+    alive (``threading.active_count() == 1``). A thread of this process' (the console's, the
+    live core's server and devices') may hold a lock at the fork (an output buffer's, a
+    handler's) that the child's copy would then wait on for ever: with one, the child is
+    started instead. Native pools without Python (OpenBLAS's) are fork-safe (their own
+    ``pthread_atfork`` handlers)."""
+    import threading
+    return FORK and threading.active_count() == 1
+
+
 class _Forked:
     """The :class:`subprocess.Popen` interface (what the recorder and its tests use of it: the
     ``pid``, the pipes ``stdin`` and ``stdout``, ``poll``, ``wait``, ``kill``, ``returncode``)
@@ -457,7 +468,7 @@ class _Child:
         import socket
         mine, theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_STREAM)
         try:
-            self.proc = self._fork(theirs) if FORK else None
+            self.proc = self._fork(theirs) if _may_fork() else None
             if self.proc is None:
                 self.proc = self._spawn(theirs)
         except BaseException:
@@ -487,6 +498,7 @@ class _Child:
         the buffers is never written); the garbage collector held across the fork (the child
         freezes what it inherits: nothing of this process' is finalized there)."""
         import gc
+        import warnings
         from core.recording.recover import RecordingLock  # noqa: F401 - the child's, imported here once
         fin_r, fin_w = os.pipe()
         out_r, out_w = os.pipe()
@@ -498,7 +510,11 @@ class _Child:
         collecting = gc.isenabled()
         gc.disable()
         try:
-            pid = os.fork()
+            with warnings.catch_warnings():
+                # (Python 3.12's warning counts the native threads too: :func:`_may_fork`
+                # has made sure that none of them runs Python)
+                warnings.simplefilter("ignore", DeprecationWarning)
+                pid = os.fork()
         except OSError:
             pid = -1
         if pid == 0:   # the child: never returns
