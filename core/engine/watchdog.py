@@ -56,10 +56,19 @@ class Watchdog:
                 if dev not in alerted:
                     alerted.add(dev)
                     self._alert("warning", f"{dev} stale ({age:.2f} s)" if last is not None else f"no {dev} data")
-                return f"navigation stale: {dev} " + (f"{age:.2f} s old" if last is not None else "never received")
+                return (f"navigation stale: {dev} "
+                        + (f"{age:.2f} s old" if last is not None else "never received")
+                        + self._stale_because(dev))
             if dev in alerted:
                 alerted.discard(dev)
         return None
+
+    def _stale_because(self, dev: str) -> str:
+        """What made the stale navigation device ``dev`` stale when this core did (its words
+        for the FAILSAFE's reason, "" otherwise): a DVL whose samples the sonar's verdict
+        refuses (core.fusion: ``WallEstimator.dvl_verdict_words``)."""
+        words = self.fusion.dvl_verdict_words() if dev == "dvl" else ""
+        return f", its samples refused: {words}" if words else ""
 
     def _nav_stale(self, dev: str, t: float) -> bool:
         """The navigation device ``dev`` older than ``nav_stale_timeout_s`` (counted from
@@ -70,15 +79,16 @@ class Watchdog:
 
     def _sonar_cannot_keep_clear(self, s: Situation, link: bool = False) -> str | None:
         """Why a navigation FAILSAFE cannot keep clear of the wall on the sonar (None: it
-        can): no fix accepted within ``lost_wall_timeout_s`` (the estimate's fix age), or no
-        wall (x, psi) to hold off; with ``link`` (the FAILSAFE's start) also the sonar's
+        can): no fix accepted within ``lost_wall_timeout_s`` (the estimate's fix age; a change
+        of the detector's settings since that fix named, as LOST WALL's reason names it:
+        ``Commands.detector_change_note``), or no wall (x, psi) to hold off; with ``link`` (the FAILSAFE's start) also the sonar's
         link disconnected (later its fixes' age says so)."""
         if link and "sonar" in self._down_since:
             return "the sonar's link down"
         age = s.fix_age
         if not age <= self.config.lost_wall_timeout_s:
             return ("no sonar fix since arming" if not math.isfinite(age)
-                    else f"no accepted sonar fix for {age:.1f} s")
+                    else f"no accepted sonar fix for {age:.1f} s" + self.detector_change_note(age))
         est = s.est
         if not (math.isfinite(est.x) and math.isfinite(est.psi)):
             return "no wall estimate"
