@@ -497,9 +497,12 @@ class _Child:
         is started instead). This process' buffered output flushed first (the child's copy of
         the buffers is never written); the garbage collector held across the fork (the child
         freezes what it inherits: nothing of this process' is finalized there)."""
+        # what the child imports first, imported here once (a look-up in the child then)
+        import fcntl  # noqa: F401
         import gc
+        import signal  # noqa: F401
         import warnings
-        from core.recording.recover import RecordingLock  # noqa: F401 - the child's, imported here once
+        from core.recording.recover import RecordingLock  # noqa: F401
         fin_r, fin_w = os.pipe()
         out_r, out_w = os.pipe()
         for f in (sys.stdout, sys.stderr):
