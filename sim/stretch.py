@@ -64,7 +64,7 @@ from core.clock import run_lockstep as run_per_tick
 from core.engine.stretch import (BREAK_FIX, BREAK_HEALTH, K_N_SONAR, K_T, fix_due_nb,
                                  health_quiet_nb, quiet_tick_nb, stretch_enabled)
 from core.link import make_safe
-from core.recording.stretch_tap import NO_TAP, tap_tick_nb
+from core.recording.stretch_tap import NO_TAP, tap_quiet_nb, tap_tick_nb
 from core.sample_rows import ROW_COLUMNS
 from sim.link import HK_CHECKS, NO_HEALTH, health_ok_nb
 from sim.simulator import SK_BUF, kit_detection_nb, kit_time_nb, send_tau_nb, sim_tick_nb
@@ -194,7 +194,10 @@ def stretch_loop_nb(sk, ek, rows, bound, tau, rec, sp, recs, out, tap, m0, hk): 
     tick broken at its 4 Hz health check (``BREAK_HEALTH``) is judged here first
     (``sim.link.health_ok_nb``, ``SimLink.health_ok`` on the link's arrays) and, every device
     fresh, goes on compiled from the calm (``core.engine.stretch.health_quiet_nb``, what
-    ``Engine.stretch_health`` does then); else the loop stops there for the Python check."""
+    ``Engine.stretch_health`` does then) when the recorder's tap has nothing to record of it
+    either (``core.recording.stretch_tap.tap_quiet_nb``: no failure of the recorder's since
+    the loop began; an unrecorded run's ``NO_TAP`` always); else the loop stops there for the
+    Python check."""
     buf = sk[SK_BUF]
     for j in range(bound):
         if j == 0 and m0 >= 0:
@@ -208,7 +211,7 @@ def stretch_loop_nb(sk, ek, rows, bound, tau, rec, sp, recs, out, tap, m0, hk): 
                 fix_due_nb(ek)
         t = kit_time_nb(sk)
         c = quiet_tick_nb(ek, rows, m, t, tau, rec)
-        if c == BREAK_HEALTH and health_ok_nb(hk, sk):   # (quiet: the tick goes on)
+        if c == BREAK_HEALTH and health_ok_nb(hk, sk) and tap_quiet_nb(tap):   # (quiet: on)
             health_quiet_nb(ek, t)
             c = quiet_tick_nb(ek, rows, m, t, tau, rec)
         if c != 0:
@@ -245,7 +248,7 @@ def _python_loop(kits: _Kits, sk: Any, ek: Any, rows: np.ndarray, bound: int, ta
                 fix_due(ek)
         t = now(sk)
         c = quiet_tick_nb(ek, rows, m, t, tau, rec)
-        if c == BREAK_HEALTH and health_ok_nb.py_func(hk, sk):
+        if c == BREAK_HEALTH and health_ok_nb.py_func(hk, sk) and tap_quiet_nb.py_func(tap):
             health_quiet_nb.py_func(ek, t)
             c = quiet_tick_nb(ek, rows, m, t, tau, rec)
         if c:
@@ -439,11 +442,13 @@ def _run(engine: Any, link: Any, kits: _Kits, n: int, period: float,
         code = BREAK_HEALTH
         while True:       # (again after each event the kits go on through: _event_work)
             # the link's health kit: the health check compiled where the engine takes the
-            # link's word (not in a recorded run, whose tap records the check's tick from the
-            # engine's objects); asked again after a check in Python (its alerts, the link's
+            # link's word (in a recorded run too while the recorder's part of the check adds
+            # nothing: StretchTap.health_quiet; the tick then recorded with its poll as any
+            # stretch tick's); asked again after a check in Python (its alerts, the link's
             # counts), not after a quiet fix (no alert, the link's counts untouched)
             if code == BREAK_HEALTH:
-                hk = (health_kit() if health_kit is not None and tap is None
+                hk = (health_kit() if health_kit is not None
+                      and (tap is None or tap.health_quiet())
                       and engine.health_in_kit() else NO_HEALTH)
             if loop is not None:
                 loop(sk, ek, rows, bound - done, tau, rec, sp, recs[done:], out, taps, m0, hk)

@@ -319,13 +319,15 @@ def _plain(x):
         return {k: _plain(v) for k, v in x.items()}
     if isinstance(x, (list, tuple)):
         return type(x)(_plain(v) for v in x)
+    if isinstance(x, float) and x != x:   # (NaN, a fix's nis without a variance: equal here)
+        return ("nan",)
     return x
 
 
 def test_the_loops_pickler_gives_the_child_what_pickle_gives_it(tmp_path):
     """Every item a recorded 2 s run of paper-calm hands over through the pipe (the polls with
     a sonar frame, the frame's fields but its pixels (in the ring) and the samples beside it,
-    fixes, the configuration and state, health rows; the ticks and the other polls go through
+    fixes' numbers, the configuration and state, health rows; the ticks and the other polls go through
     the ring) unpickles from the loop's pickler exactly as from ``pickle.dumps``: same types,
     every field; and the samples took the fields' reducer, not dataclasses' own."""
     import pickle

@@ -14,9 +14,16 @@ from core.detect import WallFix
 from core.fusion import Estimate
 from core.messages import WallStatus
 from core.jsonable import jsonable
-from core.recording.base import ESTIMATE_FIELDS, estimate_record, tick_record as _tick_record
+from core.recording.base import (ESTIMATE_FIELDS, LINE_FIELDS, estimate_record, fix_dict,
+                                 fix_record as _fix_record, json_float as _f,
+                                 tick_record as _tick_record)
 
 _estimate_fields = operator.attrgetter(*ESTIMATE_FIELDS)
+#: a fix's fields of telemetry's ``fix`` (core.recording.base.fix_dict's, but the further lines)
+_fix_head = operator.attrgetter("t", "x", "psi", "inliers", "inlier_ratio", "rms_m", "accepted",
+                                "reason", "method", "alternatives", "compute_ms", "extent",
+                                "end_seen", "nis")
+_line_fields = operator.attrgetter(*LINE_FIELDS)
 
 
 class Telemetry:
@@ -53,19 +60,10 @@ class Telemetry:
 
     @staticmethod
     def _fix_dict(fix: WallFix | None) -> dict | None:
+        """The fix JSON-safe (telemetry's ``fix``): :func:`core.recording.base.fix_dict`."""
         if fix is None:
             return None
-        alt = {m: [_f(a[0]), _f(a[1])] for m, a in fix.alternatives.items()}
-        return {"t": _f(fix.t), "x": _f(fix.x), "psi": _f(fix.psi), "inliers": int(fix.inliers),
-                "inlier_ratio": _f(fix.inlier_ratio), "rms_m": _f(fix.rms_m),
-                "accepted": bool(fix.accepted), "reason": fix.reason, "method": fix.method,
-                "alternatives": alt, "compute_ms": _f(fix.compute_ms),
-                "extent": [_f(fix.extent[0]), _f(fix.extent[1])],
-                "end_seen": [bool(fix.end_seen[0]), bool(fix.end_seen[1])], "nis": _f(fix.nis),
-                "others": [{"x": _f(ln.x), "psi": _f(ln.psi), "inliers": int(ln.inliers),
-                            "angle_deg": _f(math.degrees(ln.angle)),
-                            "corner": [_f(ln.corner[0]), _f(ln.corner[1])],
-                            "corner_s": _f(ln.corner_s)} for ln in fix.others]}
+        return fix_dict(*_fix_head(fix), tuple(map(_line_fields, fix.others)))
 
     @classmethod
     def tick_record(cls, mode: str, samples: tuple, est: Estimate | None, tau: list, errors: dict) -> dict:
@@ -74,12 +72,10 @@ class Telemetry:
         tau (4,), errors."""
         return _tick_record(mode, samples, cls._estimate_dict(est), tau, errors)
 
-    @classmethod
-    def fix_record(cls, fix: WallFix) -> dict:
-        """The recorder's ``fix`` record: the telemetry fields and the first returns (m, 4
-        decimals) with their inlier flags."""
-        return {**cls._fix_dict(fix), "points": np.round(fix.points.astype(np.float64), 4),
-                "points_inlier": fix.inlier_mask}
+    #: the recorder's ``fix`` record: the telemetry fields and the first returns (m, 4
+    #: decimals) with their inlier flags (:func:`core.recording.base.fix_record`, its one
+    #: home; the lockstep recorder's child makes it from the fix's numbers)
+    fix_record = staticmethod(_fix_record)
 
     def telemetry(self) -> dict:
         """JSON-able snapshot of the engine (schema in docs/ARCHITECTURE.md and the module
@@ -169,17 +165,7 @@ class _Stats:
                 "overruns": int(self.overruns)}
 
 
-
-def _f(v: Any) -> Any:
-    """JSON-safe float (NaN/inf -> None)."""
-    if v is None:
-        return None
-    v = float(v)
-    return v if _isfinite(v) else None
-
-
 _isfinite = math.isfinite
-
 
 
 def _finite(v: Any) -> float:

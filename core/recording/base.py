@@ -4,7 +4,10 @@ poll's sonar frames a recorder keeps."""
 from __future__ import annotations
 
 import math
+import operator
 from typing import Any, Callable
+
+import numpy as np
 
 from core.messages import SonarFrame
 
@@ -45,6 +48,63 @@ def tick_record(mode: str, samples: tuple, estimate: dict | None, tau: list, err
     None), tau (4,), errors."""
     return {"mode": mode, "samples": dict(zip(SAMPLE_DEVICES, samples)), "estimate": estimate,
             "tau": tau, "errors": errors}
+
+
+def json_float(v: Any) -> float | None:
+    """A float JSON-safe: NaN and infinities None (None stays None)."""
+    if v is None:
+        return None
+    v = float(v)
+    return v if math.isfinite(v) else None
+
+
+#: a wall fix's fields its record is made of (``core.detect.detector.WallFix``'s names), in
+#: the order :func:`fix_numbers` gives them; then its further lines' (``WallLine``'s) each
+FIX_FIELDS = ("t", "x", "psi", "inliers", "inlier_ratio", "rms_m", "accepted", "reason", "method",
+              "alternatives", "compute_ms", "extent", "end_seen", "nis", "points", "inlier_mask")
+LINE_FIELDS = ("x", "psi", "inliers", "angle", "corner", "corner_s")
+_fix_fields = operator.attrgetter(*FIX_FIELDS)
+_line_fields = operator.attrgetter(*LINE_FIELDS)
+
+
+def fix_numbers(fix: Any) -> tuple:
+    """A wall fix's values its record is made of (:data:`FIX_FIELDS`, then a tuple of its
+    further lines' :data:`LINE_FIELDS`): numbers, texts, tuples and arrays, no class of the
+    detector's. What the lockstep recorder hands its child for a fix, which makes the record
+    (:func:`fix_record_of`) where the loop would have (core.recording.process)."""
+    return (*_fix_fields(fix), tuple(map(_line_fields, fix.others)))
+
+
+def fix_dict(t: float, x: float, psi: float, inliers: int, inlier_ratio: float, rms_m: float,
+             accepted: bool, reason: str, method: str, alternatives: dict, compute_ms: float,
+             extent: tuple, end_seen: tuple, nis: float, others: tuple) -> dict:
+    """A wall fix's fields JSON-safe (telemetry's ``fix``, the fix record's head): floats by
+    :func:`json_float`, each further line (``others``: :data:`LINE_FIELDS` each) with its
+    angle in degrees. The one home of the rule (``Telemetry._fix_dict``, :func:`fix_record_of`)."""
+    f = json_float
+    return {"t": f(t), "x": f(x), "psi": f(psi), "inliers": int(inliers),
+            "inlier_ratio": f(inlier_ratio), "rms_m": f(rms_m),
+            "accepted": bool(accepted), "reason": reason, "method": method,
+            "alternatives": {m: [f(a[0]), f(a[1])] for m, a in alternatives.items()},
+            "compute_ms": f(compute_ms), "extent": [f(extent[0]), f(extent[1])],
+            "end_seen": [bool(end_seen[0]), bool(end_seen[1])], "nis": f(nis),
+            "others": [{"x": f(lx), "psi": f(lpsi), "inliers": int(n),
+                        "angle_deg": f(math.degrees(angle)), "corner": [f(corner[0]), f(corner[1])],
+                        "corner_s": f(corner_s)} for lx, lpsi, n, angle, corner, corner_s in others]}
+
+
+def fix_record_of(numbers: tuple) -> dict:
+    """The recorder's ``fix`` record from a fix's :func:`fix_numbers`: :func:`fix_dict`'s fields
+    and the first returns (m, 4 decimals) with their inlier flags."""
+    *head, points, mask, others = numbers
+    return {**fix_dict(*head, others), "points": np.round(points.astype(np.float64), 4),
+            "points_inlier": mask}
+
+
+def fix_record(fix: Any) -> dict:
+    """The recorder's ``fix`` record of a wall fix (the engine's ``fix_record``): :func:`fix_record_of`
+    its :func:`fix_numbers`."""
+    return fix_record_of(fix_numbers(fix))
 
 
 class EngineRecorder:

@@ -76,7 +76,7 @@ import numpy as np
 
 from core import messages as M
 from core.recording.base import (ESTIMATE_FIELDS, EngineRecorder, FrameSelection, estimate_record,
-                                 tick_record)
+                                 fix_numbers, fix_record, fix_record_of, tick_record)
 from core.recording.writer import TapLink, frame_count, frames_in
 from core.recording import schemas as S
 from core.recording import cdr
@@ -556,6 +556,10 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
         self._engine: Any = None
         self._anchor: tuple[int, float] | None = None
         self._health_key: Any = None
+        #: 1.0 while the recording has no failure (cleared with it, by the status thread or a
+        #: stall): what a stretch's compiled health check reads of the recorder's own row
+        #: (core.recording.stretch_tap.tap_quiet_nb)
+        self._live = np.ones(1)
         self._closed = False
         self.child_cpu_s: float | None = None
         self.ready = threading.Event()   # set once the child has opened the file and said so
@@ -576,6 +580,7 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
                     self._status = {**self._status, "failure": f"recording stopped: {msg[1]}",
                                     "error": msg[1]}
                     self._stopped = True
+                    self._live[0] = 0.0
                 continue
             # (the frames it wrote, msg[1], are not counted here: the ring's room is what
             # bounds the frames handed over and not yet written)
@@ -585,11 +590,13 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
                 self._flushed = time.monotonic() - flushed_ago
                 if status.get("failure") is not None:
                     self._stopped = True
+                    self._live[0] = 0.0
         with self._lock:   # the child is gone: nothing waits on it any more
             if self._status.get("failure") is None and not self._closed:
                 self._status = {**self._status, "failure": f"recording stopped: the recorder process "
                                                             f"exited writing {self.path}"}
             self._stopped = True
+            self._live[0] = 0.0
 
     @property
     def failure(self) -> str | None:
@@ -664,6 +671,7 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
         recording stops with that reason (the close kills the child)."""
         with self._lock:
             self._stuck = self._stopped = True
+            self._live[0] = 0.0
             if self._status.get("failure") is None:
                 self._status = {**self._status, "failure": (
                     f"recording stopped: the recorder process took nothing for {STALL_S:g} s "
@@ -811,13 +819,14 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
                     if poll is not None:
                         self._ring_poll(poll)
                         poll = None
-                    fix, fix_record = entry[0], entry[1]
-                    try:
-                        record = fix_record(fix)
+                    fix, its_record = entry[0], entry[1]
+                    try:   # the engine's own record: made by the child from the fix's numbers
+                        item = (("fix", fix.t, fix_numbers(fix)) if its_record is fix_record
+                                else ("rec", "fix", fix.t, its_record(fix)))
                     except Exception:  # noqa: BLE001 - as the writer thread: counted, never raised
                         self._dropped_loop += 1
                         continue
-                    self._put(("rec", "fix", fix.t, record))
+                    self._put(item)
                     continue
                 if self._stopped:
                     self._dropped_loop += 1 if poll is None else 2
@@ -921,9 +930,11 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
         tap.close()
 
     def write_fix(self, fix: Any, to_record: Any) -> None:
-        """A wall fix (frozen) kept, in its place among the polls and ticks; its record built at
-        the hand-over (:meth:`_write_ring`), as the writer thread builds it, and handed over
-        through the pipe."""
+        """A wall fix (frozen) kept, in its place among the polls and ticks, handed over through
+        the pipe at the hand-over (:meth:`_write_ring`): the engine's own record
+        (``core.recording.base.fix_record``) as the fix's numbers (``fix_numbers``), from
+        which the child makes it (``fix_record_of``: ``_take_batch``); any other
+        ``to_record`` built here, as the writer thread builds it."""
         self._pend.append((fix, to_record, None, None))
 
     def _pixels_in_ring(self, frame: M.SonarFrame) -> Any:
@@ -952,6 +963,20 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
         if key != self._health_key:
             self._health_key = key
             self._put(("health", t, dict(health)))
+
+    _good_key: Any = None   # the last health key found every device's good one
+
+    def health_quiet(self) -> bool:
+        """Whether a health check the link finds good records nothing here: the health last
+        recorded every device's good key (``(name, False, True, "")`` of each: :meth:`health`
+        records none now) and the recorder's own row fresh (no failure). The tap's quick check
+        (``_Tap.health_ok``) and a stretch's compiled one (``StretchTap.health_quiet``)."""
+        key = self._health_key
+        if key is not self._good_key:
+            if not key or not all(s is False and c is True and d == "" for _, s, c, d in key):
+                return False
+            self._good_key = key
+        return self.failure is None
 
     def tap(self, link: Any) -> Any:
         """``link`` with everything the engine polls from it recorded (give the engine this)."""
@@ -1067,8 +1092,6 @@ class _Tap(TapLink):
         eng = self._rec._engine
         return eng.t if eng is not None else self._link.now()
 
-    _good_key: Any = None   # the recorder's last health key when it was every device's good one
-
     def health_ok(self) -> bool | None:
         """The engine's quick health check (``Watchdog._link_problem``) through the tap: True
         only when :meth:`health` would find nothing and record nothing: the link's own
@@ -1082,13 +1105,7 @@ class _Tap(TapLink):
         ok = quick()
         if ok is not True:
             return ok
-        rec = self._rec
-        key = rec._health_key
-        if key is not self._good_key:
-            if not key or not all(s is False and c is True and d == "" for _, s, c, d in key):
-                return False
-            self._good_key = key
-        return rec.failure is None
+        return self._rec.health_quiet()
 
     def poll(self) -> list:
         """The link's samples, kept as they are for the next hand-over
@@ -1119,6 +1136,12 @@ def _take_batch(ring: Any, rec: Any, msg: tuple) -> None:
         else:
             if item[0] == "poll" and ring is not None:
                 item = ring.frames(item)
+            elif item[0] == "fix":   # a fix's numbers (the loop's _write_ring): its record here
+                try:
+                    item = ("rec", "fix", item[1], fix_record_of(item[2]))
+                except Exception:  # noqa: BLE001 - as the writer thread: counted, never raised
+                    rec._dropped_loop += 1
+                    continue
             rec.feed(ns, item)
     if ring is not None:
         ring.read(head)

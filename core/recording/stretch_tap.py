@@ -104,17 +104,20 @@ def kinds_of_key(key: float) -> tuple:
     return tuple(out)
 
 
-def new_tap(ticks: int, rows_per_tick: int, on: bool = True) -> tuple:
+def new_tap(ticks: int, rows_per_tick: int, on: bool = True, live: np.ndarray | None = None) -> tuple:
     """A tap's arrays (the driver's loop takes them): the per-tick block (``ticks``,
     :data:`TAP_WIDTH`), the rows (``ticks * rows_per_tick``, 8: room for every row a tick may
-    have) and its state (on, rows used). ``on`` False: a tap that keeps nothing (an
-    unrecorded run's, the same types for the one compiled loop)."""
+    have), its state (on, rows used) and ``live``, the recorder's flag (1.0 while it has no
+    failure: ``ProcessRecorder._live``, which its status thread clears; :func:`tap_quiet_nb`).
+    ``on`` False: a tap that keeps nothing (an unrecorded run's, the same types for the one
+    compiled loop)."""
     state = np.zeros(2)
     state[0] = 1.0 if on else 0.0
+    live = np.ones(1) if live is None else live
     if not on:
-        return np.zeros((1, TAP_WIDTH)), np.zeros((1, 8)), state
+        return np.zeros((1, TAP_WIDTH)), np.zeros((1, 8)), state, live
     # (np.empty: pages the kernel gives as they are first written)
-    return np.empty((ticks, TAP_WIDTH)), np.empty((ticks * rows_per_tick, 8)), state
+    return np.empty((ticks, TAP_WIDTH)), np.empty((ticks * rows_per_tick, 8)), state, live
 
 
 #: the tap of an unrecorded run: keeps nothing
@@ -126,7 +129,7 @@ def tap_tick_nb(tap, j, t, ek, rows, m, tau):  # pragma: no cover - compiled
     """Tick ``j`` of a stretch kept in the tap (the module docstring): its time ``t``, its rows
     ``rows[:m]``, the tick record's numbers from the engine's kit ``ek`` as its quiet tick left
     them and the thrust ``tau`` (4) it sent. Nothing when the tap is off (``NO_TAP``)."""
-    block, trows, state = tap
+    block, trows, state, _ = tap
     if state[0] == 0.0:
         return
     if j == 0:
@@ -157,6 +160,15 @@ def tap_tick_nb(tap, j, t, ek, rows, m, tau):  # pragma: no cover - compiled
     r[T_ERR + 1] = math.degrees(ke[K_E_PSI])
     r[T_ERR + 2] = ke[K_E_Z]
     r[T_ERR + 3] = ke[K_E_YDOT]
+
+
+@njit(cache=True)
+def tap_quiet_nb(tap) -> bool:  # pragma: no cover - compiled
+    """Whether a 4 Hz health check the link's arrays find good (``sim.link.health_ok_nb``)
+    records nothing here either: no tap (an unrecorded run's ``NO_TAP``), or the recorder
+    still without a failure (its ``live`` flag; the rest of what the recorder's check reads,
+    its last health key, the driver asks before the loop: :meth:`StretchTap.health_quiet`)."""
+    return tap[2][0] == 0.0 or tap[3][0] != 0.0
 
 
 @njit(cache=True)
@@ -292,7 +304,7 @@ class StretchTap:
 
     def __init__(self, recorder, ticks: int, rows_per_tick: int, ring_bytes: int) -> None:
         self.rec = recorder
-        self.arrays = new_tap(ticks, rows_per_tick)
+        self.arrays = new_tap(ticks, rows_per_tick, live=recorder._live)
         self._mem = np.frombuffer(recorder._ring, dtype=np.float64)
         self._keys: dict = {}      # a kinds' key -> (its classes' name, the fields' count)
         self._out = np.zeros(4, dtype=np.int64)
@@ -323,6 +335,14 @@ class StretchTap:
                      np.array([self._keys[k][1] for k in ks], dtype=np.int64))
         return got
 
+    def health_quiet(self) -> bool:
+        """Whether the driver's loop may judge the 4 Hz health check compiled (as an
+        unrecorded run's, ``sim.stretch._run``): the recorder's own part of the check
+        (``_Tap.health_ok``) would add nothing to the link's answer, its last recorded health
+        being every device's good one and no failure (:meth:`ProcessRecorder.health_quiet`;
+        a failure while the loop runs clears the flag :func:`tap_quiet_nb` reads)."""
+        return self.rec.health_quiet()
+
     def _after_held(self) -> None:
         """Before the tap writes into the ring: what the recorder holds written first (its
         list: in their place before the tap's records), the ring's pages made."""
@@ -352,7 +372,7 @@ class StretchTap:
         ek = names.get(ERROR_KEYS)
         if ek is None:
             ek = rec._name(ERROR_KEYS)
-        block, trows, _ = self.arrays
+        block, trows = self.arrays[:2]
         out, mem = self._out, self._mem
         a = 1.0 if armed else 0.0
         i, bare = 0, bare_first
