@@ -275,19 +275,57 @@ def _fields_reducer(cls: type) -> Any:
     return reduce
 
 
+#: pickle's own reduction of an object its dispatch table does not name: ``__reduce_ex__`` of
+#: the loop's protocol, what the pickler calls then
+_reduce_ex = operator.methodcaller("__reduce_ex__", pickle.HIGHEST_PROTOCOL)
+
+
+def _array_of(data: bytes, dtype: str, shape: tuple) -> np.ndarray:
+    """An array unpickled from :func:`_reduce_array`'s numbers: a writable C-ordered copy of
+    ``data`` (what pickle gives back of an array)."""
+    out = np.empty(shape, dtype)
+    out.reshape(-1).view(np.uint8)[:] = np.frombuffer(data, np.uint8)
+    return out
+
+
+def _reduce_array(a: np.ndarray) -> tuple:
+    """An array of plain numbers (no object, no record fields) pickled as its bytes, its
+    dtype's string and its shape (:func:`_array_of` makes it again): numpy's own reduction
+    (``_frombuffer`` of a pickle buffer, the dtype pickled as an object) took some 30 us an
+    array, three a sonar frame's poll and fix (the bearings, the points and their flags);
+    any other array numpy's way."""
+    dt = a.dtype
+    if dt.hasobject or dt.fields is not None or dt.subdtype is not None:
+        return _reduce_ex(a)
+    return _array_of, (a.tobytes(), dt.str, a.shape)
+
+
+class _Reducers(dict):
+    """The loop's pickler's dispatch table (class -> reducer), filled once a class as the
+    pickler meets it (:meth:`__missing__`): copyreg's own entry, else a frozen dataclass's
+    :func:`_fields_reducer`, else pickle's own way (:data:`_reduce_ex`). The pickler asks it
+    only for what it does not pickle itself (not for a tuple, a list, a dict, a str, a
+    number, a class), so the containers cost no Python call (a ``reducer_override``, called
+    from C for every object pickled, did: 2 250 calls of a 120 s run's hand-overs)."""
+
+    def __missing__(self, cls: type) -> Any:
+        got = copyreg.dispatch_table.get(cls)
+        if got is None:
+            got = _reduce_array if cls is _ndarray else _fields_reducer(cls)
+        if got is None:
+            if issubclass(cls, type):   # (a metaclass's class: pickled by name, after the table)
+                raise KeyError(cls)
+            got = _reduce_ex
+        self[cls] = got
+        return got
+
+
 class _LoopPickler(pickle.Pickler):
     """The loop's pickler: frozen dataclasses with slots by :func:`_fields_reducer`, all else
-    as ``pickle.dumps`` pickles it (the child unpickles either alike)."""
+    as ``pickle.dumps`` pickles it (the child unpickles either alike); its dispatch table
+    :class:`_Reducers`, shared."""
 
-    _reducers: dict = {}   # class -> its reducer, or None (pickle's own way); shared, filled once a class
-
-    def reducer_override(self, obj: Any) -> Any:
-        cls = type(obj)
-        try:
-            reduce = self._reducers[cls]
-        except KeyError:
-            reduce = self._reducers[cls] = _fields_reducer(cls)
-        return NotImplemented if reduce is None else reduce(obj)
+    dispatch_table = _reducers = _Reducers()
 
 
 def _dumps(obj: Any) -> bytes:
