@@ -225,20 +225,25 @@ def _fill(ring: mmap.mmap) -> None:
 class _PixelsInRing:
     """A sonar frame handed over through the pipe without its pixels, which are in the ring at
     byte ``at``: the frame's class and its fields' values (the image, at ``_IMAGE_AT``, None),
-    the image's shape and dtype; the child puts them together again (:meth:`_RingReader.frames`)."""
+    the image's shape and dtype; the child puts them together again (:meth:`_RingReader.frames`).
+    ``same``: its bearings (at ``_BEARINGS_AT``, then None) are those of the frame handed over
+    before it, left out (a sonar's fan is the same frame after frame: 2 kB a frame)."""
 
-    __slots__ = ("at", "cls", "state", "shape", "dtype")
+    __slots__ = ("at", "cls", "state", "shape", "dtype", "same")
 
-    def __init__(self, at: int, cls: type, state: tuple, shape: tuple, dtype: str) -> None:
+    def __init__(self, at: int, cls: type, state: tuple, shape: tuple, dtype: str,
+                 same: bool = False) -> None:
         self.at, self.cls, self.state, self.shape, self.dtype = at, cls, state, shape, dtype
+        self.same = same
 
     def __reduce__(self) -> tuple:
-        return _PixelsInRing, (self.at, self.cls, self.state, self.shape, self.dtype)
+        return _PixelsInRing, (self.at, self.cls, self.state, self.shape, self.dtype, self.same)
 
 
 _FRAME_FIELDS = tuple(f.name for f in dataclasses.fields(M.SonarFrame))
 _frame_state = operator.attrgetter(*_FRAME_FIELDS)
 _IMAGE_AT = _FRAME_FIELDS.index("image")
+_BEARINGS_AT = _FRAME_FIELDS.index("bearings")
 
 
 #: the state getter dataclasses gives a frozen class with slots (None: another Python's)
@@ -573,6 +578,9 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
         self._names: dict = {}      # a mode, the samples' or the errors' keys -> its number
         self.ring_waits = 0         # times the loop waited for the child to read the ring
         self._sigs: dict = {}       # a poll's sample classes -> how the ring holds them (None: it does not)
+        # the bearings of the last frame handed over with them (dtype, shape, bytes): a frame
+        # with the same leaves them out (_PixelsInRing.same); None after a batch not sent
+        self._sent_bearings: tuple | None = None
         # the polls (samples, armed, t), ticks (t, parts) and fixes (fix, its record's
         # builder, None, None) to write into the ring or the pipe, in order,
         # as the loop handed them (nothing done with them in the tick: it runs cold there);
@@ -663,11 +671,13 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
         head, self._told = self._head, self._head
         if self._stuck:
             self._dropped_loop += len(batch)
+            self._sent_bearings = None
             return
         try:
             self._send_out(("items", head, batch))
         except (BrokenPipeError, OSError):
             self._dropped_loop += len(batch)
+            self._sent_bearings = None   # (the child may not have the last ones)
         except (pickle.PicklingError, TypeError, AttributeError):
             # a record built by a function pickle cannot name (a test's engine): built here
             for pos, ns, item in batch:
@@ -677,6 +687,7 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
                     self._send_out(("items", pos, [(pos, ns, item)]))
                 except Exception:  # noqa: BLE001 - what cannot be sent is counted, never raised
                     self._dropped_loop += 1
+                    self._sent_bearings = None
             try:
                 self._send_out(("items", head, []))
             except OSError:
@@ -993,7 +1004,14 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
         self._head += need
         state = list(_frame_state(frame))
         state[_IMAGE_AT] = None
-        return _PixelsInRing(at, type(frame), tuple(state), image.shape, image.dtype.str)
+        b, same = frame.bearings, False
+        if type(b) is _ndarray:   # the bearings left out when the child has them already
+            key = (b.dtype.str, b.shape, b.tobytes())
+            if key == self._sent_bearings:
+                state[_BEARINGS_AT], same = None, True
+            else:
+                self._sent_bearings = key
+        return _PixelsInRing(at, type(frame), tuple(state), image.shape, image.dtype.str, same)
 
     def health(self, t: float, health: dict) -> None:
         """The link health, recorded when a flag (stale, connected, detail) changes."""
@@ -1370,6 +1388,7 @@ class _RingReader:
         self._rows: dict[tuple, tuple] = {}           # a tick's and its poll's layout, by their key
         self._keys: dict[int, Any] = {}               # ... and the key's getter, by the samples' classes
         self.pixels: dict[int, np.ndarray] = {}   # a frame's pixels read, by where they were
+        self._bearings: Any = None   # the last frame's bearings (a frame's _PixelsInRing.same)
 
     def frames(self, item: tuple) -> tuple:
         """A poll handed over through the pipe with its frames whole again (their pixels, read
@@ -1382,6 +1401,10 @@ class _RingReader:
             if type(s) is _PixelsInRing:
                 state = list(s.state)
                 state[_IMAGE_AT] = self.pixels.pop(s.at).view(np.dtype(s.dtype)).reshape(s.shape)
+                if s.same:   # (the bearings of the frame before it)
+                    state[_BEARINGS_AT] = self._bearings
+                else:
+                    self._bearings = state[_BEARINGS_AT]
                 frame = copyreg.__newobj__(s.cls)
                 frame.__setstate__(tuple(state))
                 s = frame
