@@ -39,7 +39,9 @@ the detection the kit delivered, ``Simulator.stretch_detection``), and when it i
 link problem; the fix taken with no alert, no mode change) the tick goes on compiled from there
 in the loop's next call (:func:`stretch_loop_nb`'s ``m0``; a recorded run's too since session
 16: the recorder's tap records that tick from the kits' arrays, its poll recorded at the
-event), its command sent into the same simulator kit: both kits kept. Not quiet: that tick is finished
+event), its command sent into the same simulator kit: both kits kept. The health check is
+judged in the compiled loop itself where the link's arrays answer it (``hk``: a recorded
+run's too since session 17, while its recorder would record nothing of it). Not quiet: that tick is finished
 in Python and the stretch ends before it. The calm's end or a watch failing (``BREAK_CALM``, "engine 3") and the
 other stages end it too (``Engine.finish_tick``, the ladder on in Python). A stretch is used
 only where it is exact: the kits say None (an ident, an open tuning segment, ...) and a run

@@ -37,7 +37,11 @@ tick that goes on compiled (the driver's next loop call), the tap's as any quiet
 tick alone (:meth:`StretchTap.ticks`' ``bare_first``: no poll in its row, the poll written
 before it). Until session 16 a recorded run's health tick went on in Python (the quiet tick
 again, ``Engine.end_stretch``, its record from the engine's objects): 441 of a 120 s run's
-ticks, about a third of what recording cost the loop.
+ticks, about a third of what recording cost the loop. Since session 17 the check is judged
+in the compiled loop as an unrecorded run's (``sim.link.health_ok_nb``) while the recorder
+would record nothing of it (:meth:`StretchTap.health_quiet`: its last health every device's
+good one, no failure; :func:`tap_quiet_nb` reads its failure flag in the loop): that tick is
+then a stretch tick like any, its poll in its row, and the stretch goes on.
 """
 from __future__ import annotations
 
