@@ -76,7 +76,8 @@ from typing import Any
 import numpy as np
 
 from core import messages as M
-from core.recording.base import ESTIMATE_FIELDS, EngineRecorder, FrameSelection
+from core.recording.base import (ESTIMATE_FIELDS, EngineRecorder, FrameSelection, fix_numbers,
+                                 fix_record, fix_record_of)
 from core.recording.writer import TapLink, frame_count, frames_in
 from core.recording import schemas as S
 from core.recording import cdr
@@ -245,20 +246,25 @@ def _fill(ring: mmap.mmap) -> None:
 class _PixelsInRing:
     """A sonar frame handed over through the pipe without its pixels, which are in the ring at
     byte ``at``: the frame's class and its fields' values (the image, at ``_IMAGE_AT``, None),
-    the image's shape and dtype; the child puts them together again (:meth:`_RingReader.frames`)."""
+    the image's shape and dtype; the child puts them together again (:meth:`_RingReader.frames`).
+    ``same``: its bearings (at ``_BEARINGS_AT``, then None) are those of the frame handed over
+    before it, left out (a sonar's fan is the same frame after frame: 2 kB a frame)."""
 
-    __slots__ = ("at", "cls", "state", "shape", "dtype")
+    __slots__ = ("at", "cls", "state", "shape", "dtype", "same")
 
-    def __init__(self, at: int, cls: type, state: tuple, shape: tuple, dtype: str) -> None:
+    def __init__(self, at: int, cls: type, state: tuple, shape: tuple, dtype: str,
+                 same: bool = False) -> None:
         self.at, self.cls, self.state, self.shape, self.dtype = at, cls, state, shape, dtype
+        self.same = same
 
     def __reduce__(self) -> tuple:
-        return _PixelsInRing, (self.at, self.cls, self.state, self.shape, self.dtype)
+        return _PixelsInRing, (self.at, self.cls, self.state, self.shape, self.dtype, self.same)
 
 
 _FRAME_FIELDS = tuple(f.name for f in dataclasses.fields(M.SonarFrame))
 _frame_state = operator.attrgetter(*_FRAME_FIELDS)
 _IMAGE_AT = _FRAME_FIELDS.index("image")
+_BEARINGS_AT = _FRAME_FIELDS.index("bearings")
 
 
 #: the state getter dataclasses gives a frozen class with slots (None: another Python's)
@@ -295,19 +301,57 @@ def _fields_reducer(cls: type) -> Any:
     return reduce
 
 
+#: pickle's own reduction of an object its dispatch table does not name: ``__reduce_ex__`` of
+#: the loop's protocol, what the pickler calls then
+_reduce_ex = operator.methodcaller("__reduce_ex__", pickle.HIGHEST_PROTOCOL)
+
+
+def _array_of(data: bytes, dtype: str, shape: tuple) -> np.ndarray:
+    """An array unpickled from :func:`_reduce_array`'s numbers: a writable C-ordered copy of
+    ``data`` (what pickle gives back of an array)."""
+    out = np.empty(shape, dtype)
+    out.reshape(-1).view(np.uint8)[:] = np.frombuffer(data, np.uint8)
+    return out
+
+
+def _reduce_array(a: np.ndarray) -> tuple:
+    """An array of plain numbers (no object, no record fields) pickled as its bytes, its
+    dtype's string and its shape (:func:`_array_of` makes it again): numpy's own reduction
+    (``_frombuffer`` of a pickle buffer, the dtype pickled as an object) took some 30 us an
+    array, three a sonar frame's poll and fix (the bearings, the points and their flags);
+    any other array numpy's way."""
+    dt = a.dtype
+    if dt.hasobject or dt.fields is not None or dt.subdtype is not None:
+        return _reduce_ex(a)
+    return _array_of, (a.tobytes(), dt.str, a.shape)
+
+
+class _Reducers(dict):
+    """The loop's pickler's dispatch table (class -> reducer), filled once a class as the
+    pickler meets it (:meth:`__missing__`): copyreg's own entry, else a frozen dataclass's
+    :func:`_fields_reducer`, else pickle's own way (:data:`_reduce_ex`). The pickler asks it
+    only for what it does not pickle itself (not for a tuple, a list, a dict, a str, a
+    number, a class), so the containers cost no Python call (a ``reducer_override``, called
+    from C for every object pickled, did: 2 250 calls of a 120 s run's hand-overs)."""
+
+    def __missing__(self, cls: type) -> Any:
+        got = copyreg.dispatch_table.get(cls)
+        if got is None:
+            got = _reduce_array if cls is _ndarray else _fields_reducer(cls)
+        if got is None:
+            if issubclass(cls, type):   # (a metaclass's class: pickled by name, after the table)
+                raise KeyError(cls)
+            got = _reduce_ex
+        self[cls] = got
+        return got
+
+
 class _LoopPickler(pickle.Pickler):
     """The loop's pickler: frozen dataclasses with slots by :func:`_fields_reducer`, all else
-    as ``pickle.dumps`` pickles it (the child unpickles either alike)."""
+    as ``pickle.dumps`` pickles it (the child unpickles either alike); its dispatch table
+    :class:`_Reducers`, shared."""
 
-    _reducers: dict = {}   # class -> its reducer, or None (pickle's own way); shared, filled once a class
-
-    def reducer_override(self, obj: Any) -> Any:
-        cls = type(obj)
-        try:
-            reduce = self._reducers[cls]
-        except KeyError:
-            reduce = self._reducers[cls] = _fields_reducer(cls)
-        return NotImplemented if reduce is None else reduce(obj)
+    dispatch_table = _reducers = _Reducers()
 
 
 def _dumps(obj: Any) -> bytes:
@@ -659,6 +703,9 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
         self._names: dict = {}      # a mode, the samples' or the errors' keys -> its number
         self.ring_waits = 0         # times the loop waited for the child to read the ring
         self._sigs: dict = {}       # a poll's sample classes -> how the ring holds them (None: it does not)
+        # the bearings of the last frame handed over with them (dtype, shape, bytes): a frame
+        # with the same leaves them out (_PixelsInRing.same); None after a batch not sent
+        self._sent_bearings: tuple | None = None
         # the polls (samples, armed, t), ticks (t, parts) and fixes (fix, its record's
         # builder, None, None) to write into the ring or the pipe, in order,
         # as the loop handed them (nothing done with them in the tick: it runs cold there);
@@ -680,6 +727,10 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
         self._engine: Any = None
         self._anchor: tuple[int, float] | None = None
         self._health_key: Any = None
+        #: 1.0 while the recording has no failure (cleared with it, by the status thread or a
+        #: stall): what a stretch's compiled health check reads of the recorder's own row
+        #: (core.recording.stretch_tap.tap_quiet_nb)
+        self._live = np.ones(1)
         self._closed = False
         self.child_cpu_s: float | None = None
         self.ready = threading.Event()   # set once the child has opened the file and said so
@@ -700,6 +751,7 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
                     self._status = {**self._status, "failure": f"recording stopped: {msg[1]}",
                                     "error": msg[1]}
                     self._stopped = True
+                    self._live[0] = 0.0
                 continue
             # (the frames it wrote, msg[1], are not counted here: the ring's room is what
             # bounds the frames handed over and not yet written)
@@ -709,11 +761,13 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
                 self._flushed = time.monotonic() - flushed_ago
                 if status.get("failure") is not None:
                     self._stopped = True
+                    self._live[0] = 0.0
         with self._lock:   # the child is gone: nothing waits on it any more
             if self._status.get("failure") is None and not self._closed:
                 self._status = {**self._status, "failure": f"recording stopped: the recorder process "
                                                             f"exited writing {self.path}"}
             self._stopped = True
+            self._live[0] = 0.0
 
     @property
     def failure(self) -> str | None:
@@ -742,11 +796,13 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
         head, self._told = self._head, self._head
         if self._stuck:
             self._dropped_loop += len(batch)
+            self._sent_bearings = None
             return
         try:
             self._send_out(("items", head, batch))
         except (BrokenPipeError, OSError):
             self._dropped_loop += len(batch)
+            self._sent_bearings = None   # (the child may not have the last ones)
         except (pickle.PicklingError, TypeError, AttributeError):
             # a record built by a function pickle cannot name (a test's engine): built here
             for pos, ns, item in batch:
@@ -756,6 +812,7 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
                     self._send_out(("items", pos, [(pos, ns, item)]))
                 except Exception:  # noqa: BLE001 - what cannot be sent is counted, never raised
                     self._dropped_loop += 1
+                    self._sent_bearings = None
             try:
                 self._send_out(("items", head, []))
             except OSError:
@@ -788,6 +845,7 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
         recording stops with that reason (the close kills the child)."""
         with self._lock:
             self._stuck = self._stopped = True
+            self._live[0] = 0.0
             if self._status.get("failure") is None:
                 self._status = {**self._status, "failure": (
                     f"recording stopped: the recorder process took nothing for {STALL_S:g} s "
@@ -935,13 +993,14 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
                     if poll is not None:
                         self._ring_poll(poll)
                         poll = None
-                    fix, fix_record = entry[0], entry[1]
-                    try:
-                        record = fix_record(fix)
+                    fix, its_record = entry[0], entry[1]
+                    try:   # the engine's own record: made by the child from the fix's numbers
+                        item = (("fix", fix.t, fix_numbers(fix)) if its_record is fix_record
+                                else ("rec", "fix", fix.t, its_record(fix)))
                     except Exception:  # noqa: BLE001 - as the writer thread: counted, never raised
                         self._dropped_loop += 1
                         continue
-                    self._put(("rec", "fix", fix.t, record))
+                    self._put(item)
                     continue
                 if self._stopped:
                     self._dropped_loop += 1 if poll is None else 2
@@ -1045,9 +1104,11 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
         tap.close()
 
     def write_fix(self, fix: Any, to_record: Any) -> None:
-        """A wall fix (frozen) kept, in its place among the polls and ticks; its record built at
-        the hand-over (:meth:`_write_ring`), as the writer thread builds it, and handed over
-        through the pipe."""
+        """A wall fix (frozen) kept, in its place among the polls and ticks, handed over through
+        the pipe at the hand-over (:meth:`_write_ring`): the engine's own record
+        (``core.recording.base.fix_record``) as the fix's numbers (``fix_numbers``), from
+        which the child makes it (``fix_record_of``: ``_take_batch``); any other
+        ``to_record`` built here, as the writer thread builds it."""
         self._pend.append((fix, to_record, None, None))
 
     def _pixels_in_ring(self, frame: M.SonarFrame) -> Any:
@@ -1068,7 +1129,14 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
         self._head += need
         state = list(_frame_state(frame))
         state[_IMAGE_AT] = None
-        return _PixelsInRing(at, type(frame), tuple(state), image.shape, image.dtype.str)
+        b, same = frame.bearings, False
+        if type(b) is _ndarray:   # the bearings left out when the child has them already
+            key = (b.dtype.str, b.shape, b.tobytes())
+            if key == self._sent_bearings:
+                state[_BEARINGS_AT], same = None, True
+            else:
+                self._sent_bearings = key
+        return _PixelsInRing(at, type(frame), tuple(state), image.shape, image.dtype.str, same)
 
     def health(self, t: float, health: dict) -> None:
         """The link health, recorded when a flag (stale, connected, detail) changes."""
@@ -1076,6 +1144,20 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
         if key != self._health_key:
             self._health_key = key
             self._put(("health", t, dict(health)))
+
+    _good_key: Any = None   # the last health key found every device's good one
+
+    def health_quiet(self) -> bool:
+        """Whether a health check the link finds good records nothing here: the health last
+        recorded every device's good key (``(name, False, True, "")`` of each: :meth:`health`
+        records none now) and the recorder's own row fresh (no failure). The tap's quick check
+        (``_Tap.health_ok``) and a stretch's compiled one (``StretchTap.health_quiet``)."""
+        key = self._health_key
+        if key is not self._good_key:
+            if not key or not all(s is False and c is True and d == "" for _, s, c, d in key):
+                return False
+            self._good_key = key
+        return self.failure is None
 
     def tap(self, link: Any) -> Any:
         """``link`` with everything the engine polls from it recorded (give the engine this)."""
@@ -1191,8 +1273,6 @@ class _Tap(TapLink):
         eng = self._rec._engine
         return eng.t if eng is not None else self._link.now()
 
-    _good_key: Any = None   # the recorder's last health key when it was every device's good one
-
     def health_ok(self) -> bool | None:
         """The engine's quick health check (``Watchdog._link_problem``) through the tap: True
         only when :meth:`health` would find nothing and record nothing: the link's own
@@ -1206,13 +1286,7 @@ class _Tap(TapLink):
         ok = quick()
         if ok is not True:
             return ok
-        rec = self._rec
-        key = rec._health_key
-        if key is not self._good_key:
-            if not key or not all(s is False and c is True and d == "" for _, s, c, d in key):
-                return False
-            self._good_key = key
-        return rec.failure is None
+        return self._rec.health_quiet()
 
     def poll(self) -> list:
         """The link's samples, kept as they are for the next hand-over
@@ -1243,6 +1317,12 @@ def _take_batch(ring: Any, rec: Any, msg: tuple) -> None:
         else:
             if item[0] == "poll" and ring is not None:
                 item = ring.frames(item)
+            elif item[0] == "fix":   # a fix's numbers (the loop's _write_ring): its record here
+                try:
+                    item = ("rec", "fix", item[1], fix_record_of(item[2]))
+                except Exception:  # noqa: BLE001 - as the writer thread: counted, never raised
+                    rec._dropped_loop += 1
+                    continue
             rec.feed(ns, item)
     if ring is not None:
         ring.read(head)
@@ -1434,6 +1514,7 @@ class _RingReader:
         self._rows: dict[tuple, tuple] = {}           # a tick's and its poll's layout, by their key
         self._keys: dict[int, Any] = {}               # ... and the key's getter, by the samples' classes
         self.pixels: dict[int, np.ndarray] = {}   # a frame's pixels read, by where they were
+        self._bearings: Any = None   # the last frame's bearings (a frame's _PixelsInRing.same)
 
     def frames(self, item: tuple) -> tuple:
         """A poll handed over through the pipe with its frames whole again (their pixels, read
@@ -1446,6 +1527,10 @@ class _RingReader:
             if type(s) is _PixelsInRing:
                 state = list(s.state)
                 state[_IMAGE_AT] = self.pixels.pop(s.at).view(np.dtype(s.dtype)).reshape(s.shape)
+                if s.same:   # (the bearings of the frame before it)
+                    state[_BEARINGS_AT] = self._bearings
+                else:
+                    self._bearings = state[_BEARINGS_AT]
                 frame = copyreg.__newobj__(s.cls)
                 frame.__setstate__(tuple(state))
                 s = frame
