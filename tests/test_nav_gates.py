@@ -181,9 +181,10 @@ def test_dvl_spike_that_fools_the_surge_monitor_is_overruled_by_the_sonar_near_t
     # nor the cut comes (the surge cut's own sonar guard, evasion.sonar_disagrees, is the
     # second line behind it, for a fix beyond the distance held). Session 16: the fixes at
     # 10.5 and 11.0 s both contradict the dead reckoning the same way (the held sample): the
-    # sonar's word refuses the DVL (WallEstimator._judge_dvl_by_fix) until the next arm; TOO
-    # NEAR on the widened sigma, then the navigation FAILSAFE keeps clear on the sonar (no
-    # disarm, no cut)
+    # sonar's word refuses the DVL (WallEstimator._judge_dvl_by_fix); TOO NEAR on the widened
+    # sigma, then the navigation FAILSAFE keeps clear on the sonar (no disarm, no cut).
+    # Session 17: the fixes of 12.0-13.0 s agree with the DVL again and take it again at
+    # 13.0 s (_retest_dvl); the FAILSAFE stays latched until an arm
     def change(eng, samples):
         return [dataclasses.replace(s, u=-1.4) if type(s) is DvlSample and 10.0 <= s.t < 10.5
                 else s for s in samples]
@@ -197,6 +198,8 @@ def test_dvl_spike_that_fools_the_surge_monitor_is_overruled_by_the_sonar_near_t
     assert all("confirmed by the fix before" in a for a in taken[1:]), taken
     assert any("the sonar contradicts the DVL since 11.00 s" in t for t in alert_texts(eng))
     assert eng.mode == FAILSAFE and "keeping clear of the wall on the sonar" in eng.mode_reason
+    assert any(t.startswith("DVL taken again: 3 sonar fixes in a row to 13.00 s")
+               for t in alert_texts(eng))
     assert eng.link.armed
 
 
