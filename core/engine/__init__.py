@@ -208,6 +208,8 @@ class Engine(ModeLadder, ControlLaws, Perception, LostWall, Evasion, Ident, Watc
         self._corner_run: tuple[float, float, float, float] | None = None
         #: the last turn: (its fix's t, the corner's angle) until a re-acquisition reverts it
         self._pre_turn: tuple[float, float] | None = None
+        #: WALL END's station along the wall (core.engine.perception ``_hold_station``)
+        self._end_hold: tuple | None = None
         self.mode_state.lost = LostState()
         self.mode_state.failsafe = FailsafeState()
 

@@ -9,6 +9,7 @@ from dataclasses import replace as _replace
 
 
 from core.detect import WallFix, WallLine
+from core.fusion import _HEAD, _N, along_wall_rate
 from core.modes import CORNER, FAILSAFE, SERVOING, WALL_END
 from core.engine.config import (CORNER_AGREE_DEG, CORNER_AGREE_M, CORNER_ANGLE_DEG,
                                 CORNER_END_TOL_M, CORNER_GAP_M, CORNER_MISS_S, END_AGREE_M,
@@ -18,6 +19,13 @@ from core.engine.telemetry import _f
 
 #: CORNER_ANGLE_DEG in rad: the angles between the walls that make a corner
 _CORNER_ANGLE = tuple(math.radians(a) for a in CORNER_ANGLE_DEG)
+
+#: WALL END's station integral (:meth:`Perception._hold_station`) answers at most this
+#: along-wall speed, m/s: what a current along the wall asks of the speed loop to hold still
+#: (its clamp: no wind-up)
+WALL_END_HOLD_I_MAX_MPS = 0.5
+#: ... and integrates at most this long between two fixes, s (a gap's error counted once)
+WALL_END_HOLD_DT_MAX_S = 1.0
 
 
 class Perception:
@@ -55,6 +63,7 @@ class Perception:
             self._end_near_since = None
             self._corner_run = None
             self._note_clear(t, True)
+            self._hold_station(fix)
             return
         lo, hi = fix.extent
         if side > 0 and fix.end_seen[1] and math.isfinite(hi):
@@ -87,6 +96,7 @@ class Perception:
         if self._candidate is not None and self._candidate.x <= held_at + WALL_END_HYSTERESIS_M:
             clear = False
         self._note_clear(t, clear)
+        self._hold_station(fix)
 
     def _corner_confirmed(self, t: float, ln: WallLine | None) -> bool:
         """The corner sighted in the fix at ``t`` s (``ln``; None: none) goes on the run of
@@ -190,21 +200,134 @@ class Perception:
                         extent=(math.nan, math.nan), end_seen=(False, False), others=(),
                         nis=math.nan)
 
+    def _hold_target(self) -> tuple[float | None, str | None]:
+        """WALL END's along-wall error in the last fix's findings: (how far the held point is
+        ahead of where it should be, m, positive towards it; None: nothing to hold on in
+        them) and what is held ("cross", "end"; None). A wall across the way is held at
+        ``max(x_d, look-ahead)``, before the visible end, held ``WALL_END_HOLD_INSIDE_M``
+        inside the look-ahead."""
+        if self._travel() == 0:
+            return None, None
+        cross = self._candidate or self._corner
+        if cross is not None:   # a wall across the way: hold it at the reach
+            return cross.x - max(self.follower.setpoint.x_d, self.config.wall_end_lookahead_m), "cross"
+        end = self._end_ahead
+        if end is None:
+            return None, None
+        return end - (self.config.wall_end_lookahead_m - WALL_END_HOLD_INSIDE_M), "end"
+
+    def _hold_station(self, fix: WallFix) -> None:
+        """WALL END's station along the wall, at each accepted fix (after its situation is
+        read): a steady current along the wall pushes the vehicle on at a speed the
+        proportional law ``k_x (end - hold)``, bounded by |ydot_d|, cannot answer, and the
+        along-wall loop's own integrator is out of its band (:data:`core.control.INTEGRAL_BAND`)
+        while the current wins by more than 5 cm/s: the vehicle drifts past the end. So the
+        held point's error ``e`` (:meth:`_hold_target`) is integrated, fix to fix on their
+        capture times (at most ``WALL_END_HOLD_DT_MAX_S`` a gap), with gain
+        ``k_i = k_x^2 / 4`` (the PI position loop ``ydot = k_x e + k_i int e`` critically
+        damped), clamped to +-``WALL_END_HOLD_I_MAX_MPS`` and held while the speed it adds to
+        is at its bound the same way (anti-windup): :meth:`_hold_speed` adds it.
+
+        ``_end_hold`` = (the fix's capture time, ``e`` then, m, or None, the integral, m/s
+        towards the held point, what is held: "cross", "end" or None, the last fix that saw
+        it, s) or None. ``e`` is the nearer of a wall across the way and the end
+        (:meth:`_held_error`); a fix that sees neither (the end out of sight): ``e`` carried
+        from the last one by the DVL's along-wall travel since (:meth:`_along_wall_travel`);
+        one that misses a wall across the way held within ``CORNER_MISS_S``: the carried
+        ``e`` while it is nearer than the end behind it. Started at WALL END's first fix (the
+        integral 0: until the next one the law is as it was); a fix in any other mode resets
+        it, with an alert saying so and what it held."""
+        hold = self._end_hold
+        if self.mode != WALL_END:
+            if hold is not None:
+                self._end_hold = None
+                self._alert("info", f"WALL END left ({self.mode}: "
+                                    f"{self.mode_reason}): its along-wall hold reset (it held "
+                                    f"{hold[2]:+.3f} m/s against the current)")
+            return
+        t, side = float(fix.t), self._travel()
+        e, kind = self._held_error()
+        if hold is None:
+            self._end_hold = (t, e, 0.0, kind, t)
+            return
+        t0, e0, integral, kind0, seen = hold
+        carried = None if e0 is None or side == 0 else e0 - side * self._along_wall_travel(t0, t)
+        if carried is not None and (e is None or (kind0 == "cross" and kind != "cross"
+                                                  and carried < e and t - seen <= CORNER_MISS_S)):
+            e, kind = carried, kind0   # not seen (or the end behind a missed wall across)
+        else:
+            seen = t
+        self._end_hold = (t, e, integral, kind, seen)
+        if e is None:
+            return
+        vmax = abs(self.follower.setpoint.ydot_d)
+        dt = min(max(t - t0, 0.0), WALL_END_HOLD_DT_MAX_S)
+        u = self._hold_speed(e, vmax, integral)
+        if abs(u) >= vmax + WALL_END_HOLD_I_MAX_MPS and u * e > 0.0:
+            return   # at its bound the same way: held (anti-windup)
+        kx, lim = self.follower.gains.kx, WALL_END_HOLD_I_MAX_MPS
+        integral = min(lim, max(-lim, integral + 0.25 * kx * kx * e * dt))
+        self._end_hold = (t, e, integral, kind, seen)
+
+    def _held_error(self) -> tuple[float | None, str | None]:
+        """The held point's error in the last fix's findings, m, and what it is: the nearer of
+        a wall across the way and the visible end (:meth:`_hold_target`'s two, whichever
+        stops the vehicle first: a far false line does not pull it past the end)."""
+        e, kind = self._hold_target()
+        if kind == "cross" and self._end_ahead is not None:
+            e_end = self._end_ahead - (self.config.wall_end_lookahead_m - WALL_END_HOLD_INSIDE_M)
+            if e_end < e:
+                return e_end, "end"
+        return e, kind
+
+    def _hold_speed(self, e: float | None, vmax: float, integral: float) -> float:
+        """WALL END's speed towards the end, m/s, for the held point's error ``e`` (m; None:
+        none known) and the station's integral (m/s): ``k_x e`` no faster than |ydot_d| +
+        |integral| (|ydot_d| alone, the approach's bound, while no current is held; in a
+        current the station pushes back as hard as it holds against it), plus the integral,
+        no faster than |ydot_d| + ``WALL_END_HOLD_I_MAX_MPS``."""
+        p = 0.0
+        if e is not None:
+            b = vmax + abs(integral) if e > 0.0 else vmax + WALL_END_HOLD_I_MAX_MPS
+            p = min(b, max(-b, self.follower.gains.kx * e))
+        if integral == 0.0:
+            return p
+        top = vmax + WALL_END_HOLD_I_MAX_MPS
+        return min(top, max(-top, p + integral))
+
+    def _along_wall_travel(self, t0: float, t1: float) -> float:
+        """CO's travel along the wall from ``t0`` to ``t1`` s on the estimator's tick history
+        (the DVL's velocity and the attitude of each tick, eq. 2's second row:
+        :func:`core.fusion.along_wall_rate`; trapezoids between the ticks within), m."""
+        fu = self.fusion
+        h, n = int(fu._st[_HEAD]), int(fu._st[_N])
+        rows = [r for r in fu._ring[h:h + n].tolist() if t0 <= r[0] <= t1]
+        dy, prev = 0.0, None
+        for t, vx, vy, vz, _, phi, theta, _, psi, _ in rows:
+            yd = along_wall_rate(psi, phi, theta, (vx, vy, vz))
+            if prev is not None:
+                dy += 0.5 * (yd + prev[1]) * (t - prev[0])
+            prev = (t, yd)
+        return dy
+
     def _wall_end_speed(self) -> float:
         """WALL END's along-wall speed, m/s: the visible end held ``WALL_END_HOLD_INSIDE_M``
         inside the look-ahead, ``k_x (end - hold)`` towards it, no faster than |ydot_d|
-        (a wall across the way: held at ``max(x_d, look-ahead)``); 0 while the end is out of
-        sight."""
-        end, side = self._end_ahead, self._travel()
-        vmax, kx = abs(self.follower.setpoint.ydot_d), self.follower.gains.kx
-        cross = self._candidate or self._corner
-        if cross is not None and side != 0:   # a wall across the way: hold it at the reach
-            reach = max(self.follower.setpoint.x_d, self.config.wall_end_lookahead_m)
-            return side * min(vmax, max(-vmax, kx * (cross.x - reach)))
-        if end is None or side == 0:
+        (a wall across the way: held at ``max(x_d, look-ahead)``), plus the station's
+        integral against a current (:meth:`_hold_station`; the sum no faster than |ydot_d| +
+        ``WALL_END_HOLD_I_MAX_MPS``). The end out of sight: held where the dead reckoning
+        carried it; none known: the integral alone (0 before WALL END's second fix). A
+        function of the fix path's findings, the setpoint and the gains: constant from fix to
+        fix (the stretch's calm flies it compiled, core.engine.stretch)."""
+        side = self._travel()
+        if side == 0:
             return 0.0
-        hold = self.config.wall_end_lookahead_m - WALL_END_HOLD_INSIDE_M
-        return side * min(vmax, max(-vmax, kx * (end - hold)))
+        hold, vmax = self._end_hold, abs(self.follower.setpoint.ydot_d)
+        if hold is None:   # (WALL END's first ticks, before its first fix)
+            u = self._hold_speed(self._hold_target()[0], vmax, 0.0)
+        else:
+            u = self._hold_speed(hold[1], vmax, hold[2])
+        return side * u if u != 0.0 else 0.0
 
     def situation(self) -> dict:
         """What the mode logic sees (telemetry ``situation``): the visible end and an inner

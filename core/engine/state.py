@@ -47,7 +47,7 @@ ENGINE_STATE = (
     "mode_state", "_armed_t", "_health_t",
     # the wall's situation (perception)
     "_end_ahead", "_corner", "_situation_t", "_end_near_since", "_clear_since", "_candidate",
-    "_corner_run", "_pre_turn", "corners_turned",
+    "_corner_run", "_pre_turn", "corners_turned", "_end_hold",
     # the watchdog
     "_nav_t", "_down_since", "_stale_alerted", "_autopilot", "_sat_since", "_sat_alerted",
     "_consistency_alerted", "_depth_alert_t",
@@ -394,7 +394,8 @@ def snapshot(engine: Any) -> EngineState:
 
 #: state added since version 3's first recordings, by part: what a recording without it
 #: restores (a state of its time: a false corner's confirmation and revert, session 15)
-ADDED_SINCE = {"engine": {"_corner_run": None, "_pre_turn": None, "_detector_change": None},
+ADDED_SINCE = {"engine": {"_corner_run": None, "_pre_turn": None, "_detector_change": None,
+                          "_end_hold": None},
                "detector._gate": {"_gated": []},
                "fusion": {"_dvl_against_run": 0.0, "_dvl_against_t": 0.0,
                           "_dvl_against_rate": 0.0, "_dvl_ref_t": 0.0, "_dvl_ref_d": 0.0}}
