@@ -1091,6 +1091,11 @@ class WallFollower:
         #: eq. 7's speed towards or away from the wall at most, m/s (0: unbounded;
         #: :func:`approach_saturated`); the engine sets it from EngineConfig.approach_speed_mps
         self.approach_speed_mps = 0.0
+        #: when the integrators last started over from zero with the integral gains in force,
+        #: s of the caller's clock (:meth:`reset_integral`'s ``t``); NaN: not known (never
+        #: reset on a clock, or an integral gain changed since): what they hold then is not
+        #: known to be learnt (core.engine.evasion ``sea_calm``)
+        self.integral_from = math.nan
 
     @property
     def setpoint(self) -> Setpoint:
@@ -1110,6 +1115,8 @@ class WallFollower:
     def gains(self, g: Gains) -> None:
         if not isinstance(g, Gains):
             raise ValueError(f"gains: expected a Gains, got {type(g).__name__}")
+        if g.integral != self._gains.integral:   # (the force held is ki I: no longer learnt)
+            self.integral_from = math.nan
         self._gains = g
 
     @property
@@ -1136,7 +1143,8 @@ class WallFollower:
         (a recording's start, :mod:`core.engine.state`: the integrals and the saturation as
         lists of floats and bools, the force an array)."""
         return {"_setpoint": self._setpoint, "_gains": self._gains, "_I": self._I.tolist(),
-                "_fi": self._fi.copy(), "_sat": [s != 0.0 for s in self._sat.tolist()]}
+                "_fi": self._fi.copy(), "_sat": [s != 0.0 for s in self._sat.tolist()],
+                "integral_from": self.integral_from}
 
     def restore(self, state: dict) -> None:
         """Take back what :meth:`state` gave (the integrators into their one array)."""
@@ -1148,9 +1156,11 @@ class WallFollower:
             else:
                 setattr(self, k, v)
 
-    def reset_integral(self) -> None:
-        """Clear the integrators (the engine does so when disarmed)."""
+    def reset_integral(self, t: float = math.nan) -> None:
+        """Clear the integrators (the engine does so when disarmed); ``t``, s: when (they
+        learn from then on: :attr:`integral_from`; NaN: not known)."""
         self._work[_WORK_I:_WORK_RAW] = 0.0
+        self.integral_from = float(t)
 
     def _gain_tuples(self) -> tuple:
         """(kinematic, dynamic, integral) of the gains in force (:class:`Gains`), kept while

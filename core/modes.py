@@ -18,8 +18,13 @@ DISARMED   not armed by the operator, or the link disarmed. Zero thrust, always.
            heartbeat saying armed does not resume (the operator arms again). A link fault, the
            vehicle armed still (its heartbeat lost: no news is no disarm; its flight mode
            switched from the link file's), keeps the operator's arm here at zero thrust with
-           the fault named, and the flight resumes (SEARCHING) when the link reports armed
-           again within ``LINK_FAULT_RESUME_S`` (15 s; beyond it the arm ends). A vehicle armed
+           the fault named (a warning as it begins, an alarm if a fix during it puts the wall
+           inside the standoff + 0.2 m), and the flight resumes when the link reports armed
+           again: no new start (the fix since arming and the integrators kept), through the
+           ladder's guards (SERVOING, TOO NEAR inside the standoff; SEARCHING without a fresh
+           fix, kept off a dead-reckoned wall). Once the link faults add up to over
+           ``LINK_FAULT_RESUME_S`` (15 s) within ``LINK_FAULT_WINDOW_S`` (60 s) -- one long
+           fault, or a heartbeat that flaps -- the arm ends. A vehicle armed
            from elsewhere (a pilot in QGroundControl, a spoofed heartbeat) leaves the core here
            with zero thrust and the reason :data:`FOREIGN_ARM_REASON` (and a warning); the
            core's own arm outliving the operator's, ``CORE_ARM_REASON``.
@@ -71,10 +76,11 @@ TOO NEAR   the wall may be nearer than ``min_standoff_m`` (1.0 m): the standoff 
            (SERVOING, the ladder takes over), or once clear of the wall (estimated x >=
            max(x_d, standoff + 0.2 m) and opening): FAILSAFE, disarmed. Never disarmed
            nearer: a vehicle left to drift there keeps its momentum into the wall; nor
-           where the sea pushes it onto the wall (the distance integrator held a current's
-           force off it before the fault): then it holds off the wall with sway and yaw
-           (the sway fading out over 0.5 m beyond the clear distance), an alarm if the wall
-           nears all the same, until the surge responds again.
+           without the evidence that nothing pushes it onto the wall (the distance
+           integrator on, learnt for 3 of its time constants since it started over, and
+           holding less than a 0.01 m/s current's force off it): then it holds off the wall
+           with sway and yaw (the sway fading out over 0.5 m beyond the clear distance), an
+           alarm if the wall nears all the same, until the surge responds again.
 LOST WALL  armed, no accepted fix for ``lost_wall_timeout_s`` (the reason names a last fix the
            gate rejected for disagreeing with the estimate): the last known wall held on
            dead reckoning -- eqs. 7-8 (the wall modes' own law, its integrators running, so
@@ -119,9 +125,10 @@ FAILSAFE   navigation stale (DVL, gyro or depth older than ``nav_stale_timeout_s
            navigation FAILSAFE's rule: on the sonar while it has a fresh fix, else zero thrust.
            A surge thruster that does not respond, once clear of the wall (TOO NEAR
            above), or at once when it pushes the vehicle astern, away from the wall, against
-           a command ahead (beyond the standoff + 0.2 m), neither while the sea pushes the
-           vehicle onto the wall: the link is disarmed (a thruster
-           that ignores its command stops only unpowered; disarmed is zero thrust).
+           a command ahead (beyond the standoff + 0.2 m), either only on the evidence that
+           nothing pushes the vehicle onto the wall (as above): the link is disarmed (a
+           thruster that ignores its command stops only unpowered; disarmed is zero thrust);
+           an alarm each time the fixes put the wall 0.3 m nearer than at the cut.
            Latched: it is left only by ``arm`` (which re-checks the navigation) or ``disarm``.
            ``stop`` also disarms the link.
 
@@ -419,9 +426,14 @@ TRANSITIONS: tuple[Transition, ...] = (
                does='zero thrust, the link disarmed, latched',
                sketch='a link call raising', frm_text='any mode', guard='_link_error'),
     Transition(ALL, M.DISARMED, 'disarmed',
-               when='the link reports disarmed (the autopilot\'s failsafe, a ground station): "link disarmed (the autopilot reports disarmed): the operator must arm again"; a link fault, the vehicle armed still (its heartbeat lost, its flight mode not the link file\'s): "link fault: autopilot heartbeat lost (...): neutral thrust; the flight resumes if the link reports armed again within 15 s", the operator\'s arm kept (ended after `LINK_FAULT_RESUME_S`, 15 s); a vehicle armed elsewhere stays DISARMED with FOREIGN_ARM_REASON (the core\'s own arm outliving the operator\'s: CORE_ARM_REASON). A latched FAILSAFE stays',
-               does='zero thrust; a later heartbeat saying armed does not resume, but for a link fault\'s end within 15 s (SEARCHING)',
+               when='the link reports disarmed (the autopilot\'s failsafe, a ground station): "link disarmed (the autopilot reports disarmed): the operator must arm again"; a link fault, the vehicle armed still (its heartbeat lost, its flight mode not the link file\'s): "link fault: autopilot heartbeat lost (...): neutral thrust; the flight resumes if the link reports armed again within 15 s of link faults in any 60 s", the operator\'s arm kept, a warning as it begins, an alarm when a fix during it puts the wall inside the standoff + 0.2 m (the arm ended once the link faults add up to over `LINK_FAULT_RESUME_S`, 15 s, within `LINK_FAULT_WINDOW_S`, 60 s: "...; the link in fault 15.0 s of the last 60 s, for over 15 s: the operator must arm again"); a vehicle armed elsewhere stays DISARMED with FOREIGN_ARM_REASON (the core\'s own arm outliving the operator\'s: CORE_ARM_REASON). A latched FAILSAFE stays',
+               does='zero thrust; a later heartbeat saying armed does not resume, but for a link fault\'s end with the arm kept: no new start (the fix since arming and the integrators kept), the ladder\'s rows below judge the estimate',
                sketch='the link disarmed', frm_text='any armed mode', guard='link_disarmed'),
+    Transition((M.FAILSAFE,), None, 'disarmed',
+               when='after a surge FAILSAFE\'s cut (latched, disarmed, drifting), the fixes put the wall 0.3 m nearer than at the cut (`x - 2 sigma_x`; again 0.3 m nearer than at the last alarm): "the wall closes after the surge FAILSAFE\'s cut: 2.18 m (2.14 m within 2 sigma, 2.45 m at the cut or the last alarm): something sets the drifting vehicle onto the wall; arm to hold off it again"',
+               does='an "alarm"; the arm stays the operator\'s',
+               frm_text='FAILSAFE (surge, disarmed)', to_text='(alarm)',
+               guard='surge_cut_closing', enter='note_cut_closing', level='alarm'),
     Transition((M.FAILSAFE,), M.FAILSAFE, 'latched',
                when='a navigation or link problem while keeping clear of the last known wall on dead reckoning: with a fresh sonar fix "... (failsafe action now keeping clear of the wall on the sonar ...)", else "... (failsafe action now zero thrust: no navigation to keep clear of the wall on)"',
                does='keeping clear of the wall on the sonar as the navigation FAILSAFE does (below), or zero thrust until the sonar has a fix',
@@ -456,14 +468,14 @@ TRANSITIONS: tuple[Transition, ...] = (
                guard='surge_pushed_astern', level='alarm', alert_text='{reason}',
                needs='surge_fault'),
     Transition(WALL, M.FAILSAFE, 'evasion',
-               when='the mirror image: commanded 10 N ahead, pushed 20 N astern, opening (running away from the wall), x >= standoff + 0.2 m, and the sonar does not disagree (the newest strong fix, captured within 1 s, not rejected by the innovation gate)',
+               when='the mirror image: commanded 10 N ahead, pushed 20 N astern, opening (running away from the wall), x >= standoff + 0.2 m, the sonar does not disagree (the newest strong fix, captured within 1 s, not rejected by the innovation gate), and the evidence that nothing pushes it back onto the wall (`sea_calm`: ki_x > 0, the distance integrator learnt for 3 of its time constants since it started over, holding less than a 0.01 m/s current\'s force off the wall); without it the row above\'s alarm says why ("...: nothing tells the sea yet (...): it may push it onto the wall: not disarmed")',
                does="disarmed at once, where it is (within the sonar's reach for the operator's re-arm)",
                sketch='X >= 10 N ahead, pushed >= 20 N astern, opening, x >= 1.2 m: disarmed at once', frm_text='any of SERVOING, WALL END, CORNER, TOO NEAR',
                guard='surge_pushed_astern_clear_of_wall', enter='latch_surge_failsafe',
                then='disarm_link', settles=True, needs='surge_fault'),
     Transition(WALL, M.TOO_NEAR, 'evasion',
                when="**surge not responding** (`core.actuator_monitor`): for 1 s the 2 s mean of X is 10 N or more astern, the vehicle is pushed ahead 20 N or more beyond what the nominal model's surge row allows (`M_11 du/dt = X - (C nu)_1 - (D nu)_1`, DVL u) and its sonar point closes on the wall at >= 0.05 m/s",
-               does='an "alarm" with the figures; eqs. 7-8 cannot back off, so what still works: yaw to `evasion_heading` (atan of the stuck surge\'s terminal speed over full sway\'s, + 20 deg, within 45-80 deg; a current the distance integrator held 1 N or more against adds asin(c / hypot(u_F, v_max))), full sway off the wall, surge half astern, depth held; the yaw row cancels the crabbing hull\'s Munk moment (`evasion_control`)',
+               does='an "alarm" with the figures; eqs. 7-8 cannot back off, so what still works: yaw to `evasion_heading` (atan of the stuck surge\'s terminal speed over full sway\'s, + 20 deg, within 45-80 deg; a current the distance integrator held 1 N or more against adds asin(c / hypot(u_F, v_max)), and when nothing tells the sea (ki_x 0, the integrator not learnt: `sea_calm`) the heading is the bound, 80 deg), full sway off the wall, surge half astern, depth held; the yaw row cancels the crabbing hull\'s Munk moment (`evasion_control`)',
                sketch='surge not responding (1 s: X >= 10 N astern, pushed >= 20 N ahead of the model, closing >= 0.05 m/s): turn 45-80 deg, full sway off the wall, surge half astern', frm_text='any of SERVOING, WALL END, CORNER, TOO NEAR', to_text='TOO NEAR (evasion)',
                guard='surge_not_responding', enter='start_evasion', settles=True,
                needs='surge_fault'),
@@ -473,15 +485,15 @@ TRANSITIONS: tuple[Transition, ...] = (
                sketch='surge answers for 1 s', frm_text='TOO NEAR (evasion)',
                guard='surge_responding_again', enter='end_evasion'),
     Transition((M.TOO_NEAR,), M.FAILSAFE, 'evasion',
-               when='still not responding, estimated x >= max(x_d, standoff + 0.2 m) and opening at >= 0.05 m/s, and the sonar does not disagree (the newest strong fix, captured within 1 s, not rejected by the innovation gate)',
-               does='the link is **disarmed** (a thruster that ignores its command stops only unpowered); never nearer, where a drifting vehicle keeps its momentum into the wall',
+               when='still not responding, estimated x >= max(x_d, standoff + 0.2 m) and opening at >= 0.05 m/s, the sonar does not disagree (the newest strong fix, captured within 1 s, not rejected by the innovation gate), and the evidence that nothing pushes it back onto the wall (`sea_calm`: ki_x > 0, the distance integrator learnt for 3 of its time constants, 33 s with the default gains, since it started over, holding less than a 0.01 m/s current\'s force, 0.13 N, off the wall)',
+               does='the link is **disarmed** (a thruster that ignores its command stops only unpowered); never nearer, where a drifting vehicle keeps its momentum into the wall; the fixes watched after it (the alarm below)',
                sketch='still stuck, x >= max(x_d, 1.2 m), opening >= 0.05 m/s: disarmed', frm_text='TOO NEAR (evasion)',
                guard='evasion_clear_of_wall', enter='latch_surge_failsafe', then='disarm_link',
                settles=True),
     Transition((M.TOO_NEAR,), M.TOO_NEAR, 'evasion',
-               when='clear of the wall as the row above has it, but the sea pushes the vehicle onto the wall (the distance integrator held 1 N or more off it before the fault: a current): "surge not responding for 25.9 s; clear of the wall at 2.53 m (>= 2.5 m), but the sea pushes it onto the wall (the distance integrator held 3.1 N off it before the fault: a current): not disarmed, holding off the wall with sway and yaw (2.5-3 m)"',
+               when='clear of the wall as the row above has it, but without its evidence that nothing pushes the vehicle onto the wall (the default): "surge not responding for 25.9 s; clear of the wall at 2.53 m (>= 2.5 m), but the sea pushes it onto the wall (the distance integrator held 3.1 N off it before the fault: a current): not disarmed, holding off the wall with sway and yaw (2.5-3 m)", or "... but nothing tells the sea (the distance integrator is off, ki_x 0): it may push it onto the wall: ...", or "... nothing tells the sea yet (the distance integrator has learnt only for 6.2 s since it started over, under 3 x its 11 s): ..."',
                does='not disarmed (drifting, the current would set it onto the wall the sonar sees); the evasion goes on, its sway fading from full at the clear distance to none 0.5 m beyond it (the stuck surge and the sea push it back: it holds off the wall within the band) until the surge responds again',
-               sketch='still stuck, clear, but a current pushes onto the wall: not disarmed, holding off with sway and yaw', frm_text='TOO NEAR (evasion)', to_text='TOO NEAR (evasion, holding off)',
+               sketch='still stuck, clear, no evidence that nothing pushes onto the wall: not disarmed, holding off with sway and yaw', frm_text='TOO NEAR (evasion)', to_text='TOO NEAR (evasion, holding off)',
                guard='evasion_holds_clear', enter='hold_clear', level='alarm', alert_text='{reason}',
                settles=True),
     Transition((M.TOO_NEAR,), None, 'evasion',
@@ -503,9 +515,10 @@ TRANSITIONS: tuple[Transition, ...] = (
                does='eqs. 7-8 on the fused estimate',
                sketch='first accepted fix', frm_text='SEARCHING', guard='wall_acquired'),
     Transition((M.DISARMED,), M.SEARCHING, 'acquire',
-               when='armed, no fix yet ("armed, no wall fix yet")',
-               does='station keeping: depth held, zero surge/sway, heading held',
-               frm_text='DISARMED (armed by the operator)', guard='armed_no_fix_yet'),
+               when='armed, no fix yet ("armed, no wall fix yet"); a link fault\'s resume without a credible wall ("link fault over, no fix for 4.2 s: station keeping", or "...; the last known wall dead-reckoned 0.80 m away: station keeping off it at 2.50 m")',
+               does='station keeping: depth held, zero surge/sway, heading held; kept off a wall the estimate still dead-reckons within the hold-off distance (as an arm)',
+               frm_text='DISARMED (armed by the operator)', guard='armed_no_fix_yet',
+               enter='resume_keep_out'),
     Transition(DR, M.SERVOING, 'lost',
                when='an accepted fix ("wall reacquired"; the ladder then judges the fix)',
                sketch='next fix', frm_text='LOST WALL, TOO NEAR (on dead reckoning)',

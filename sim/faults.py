@@ -27,6 +27,10 @@ unplugged              ``device`` (dvl, gyro, attitude, depth, sonar): its sampl
 thruster               ``axis`` (X, Y, Z, N): ``mode`` "weak" (thrust x ``gain``) or "stuck"
                        (held at the command it had when the fault began)
 current_surge          ``speed_mps`` towards ``direction_deg`` added to the current
+heartbeat_loss         the autopilot's heartbeat lost, the vehicle armed still: the link reads as
+                       the hardware link does (``sim.link.HeartbeatLossLink``: ``armed`` False,
+                       its ``fault`` named, for as long as the fault is on); the engine holds
+                       neutral thrust as for a real link fault
 console_disconnect     lockstep runs have no console: the command channel goes silent (the
                        scenario's ``[[schedule]]`` changes due in the window arrive when it
                        reconnects). A ``sonarservo core`` losing its console is a process-lifetime
@@ -81,6 +85,7 @@ FAULT_KINDS: dict[str, dict[str, _Spec]] = {
     "thruster": {"axis": AXES, "mode": ("weak", "stuck"), "gain": (0.0, 1.0, 0.5, "")},
     "current_surge": {"speed_mps": (0.0, 2.0, 0.2, "m/s"), "direction_deg": (-360.0, 360.0, 0.0, "deg")},
     "console_disconnect": {},
+    "heartbeat_loss": {},
     "command_flood": {"rate_hz": (1.0, 1e5, 20000.0, "Hz"), "clients": (1, 64, 4, "int")},
 }
 #: the flood's messages that never change (:meth:`FaultInjector._flood_message`): 2 kB
@@ -268,6 +273,12 @@ class FaultInjector:
         """True while an ``unplugged`` fault has ``device`` off."""
         on = self._on("unplugged", t)
         return bool(on) and any(f.params["device"] == device for f in on)
+
+    def heartbeat_lost(self, t: float) -> float | None:
+        """How long the autopilot's heartbeat has been lost at ``t`` (a ``heartbeat_loss``
+        fault on), s; None while it is not."""
+        on = self._on("heartbeat_loss", t)
+        return t - min(f.start_s for f in on) if on else None
 
     def commands_blocked(self, t: float) -> bool:
         """True while a ``console_disconnect`` fault is on (nothing arrives on the channel)."""

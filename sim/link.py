@@ -623,3 +623,27 @@ class SimLink:
         """Disarm (zero thrust) and stop delivering samples."""
         self.sim.disarm()
         self._closed = True
+
+
+class HeartbeatLossLink(SimLink):
+    """The simulator's link under ``heartbeat_loss`` faults (sim.faults): while one is on, the
+    link reads as :class:`core.hwlink.HardwareLink` does with the autopilot's heartbeat lost
+    and the vehicle armed still -- ``armed`` False, ``fault`` the reason and how long it has
+    lasted (:func:`core.hwlink.autopilot_fault`'s) -- and the engine holds neutral thrust;
+    ``armed_by_core``: the simulator is only ever armed by the core. (A scenario without the
+    fault flies :class:`SimLink`, whose ``armed`` is read three times a tick: nothing added.)"""
+
+    @property
+    def armed(self) -> bool:
+        return self.sim._armed and self.faults.heartbeat_lost(self.now()) is None
+
+    @property
+    def armed_by_core(self) -> bool:
+        return self.sim._armed
+
+    @property
+    def fault(self) -> tuple[str, float] | None:
+        lost = self.faults.heartbeat_lost(self.now())
+        if lost is None or not self.sim._armed:
+            return None
+        return ("autopilot heartbeat lost (simulated; the last said armed)", lost)

@@ -964,6 +964,9 @@ def build(sc: Scenario, seed: int | None = None, fidelity: str = "image"):
         from sim.faults import FaultInjector
         injector = FaultInjector(sc.faults, simulator.rng("outliers"))
     link = SimLink(simulator, faults=injector)
+    if any(f.kind == "heartbeat_loss" for f in sc.faults):   # (its link reads the fault)
+        from sim.link import HeartbeatLossLink
+        link = HeartbeatLossLink(simulator, faults=injector)
     # the controller knows the reference set only, or the set given by [model] params
     base = {"model": sc.vehicle["model"]} if "model" in sc.vehicle else None  # a named vehicle's own set
     nominal = NominalModel.from_params(make_params(sc.model_params if sc.model_params is not None else base))

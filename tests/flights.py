@@ -14,11 +14,17 @@ import ...``: pytest puts ``tests/`` on ``sys.path``, a bench script puts it the
   reference flight;
 - :func:`go_on_or_finish`: the engine's side of a tick its kit broke: gone on through the health
   check and the delivered fix (``Engine.stretch_health``, ``Engine.stretch_fix``), or finished
-  in Python (``Engine.finish_tick``).
+  in Python (``Engine.finish_tick``);
+- :func:`fly_scored`: a scenario flown tick by tick (the ladder's calm off) or as ``sonarservo
+  run`` flies it (compiled stretches between events), operator commands at given times, the
+  link wrapped by the test (a fault of its own), scored on the true state at every tick of both
+  (the safety tests' flights with a command or a link fault in them); :class:`FlightPairs`,
+  such flights by name and path, each pair flown when a test first asks for it.
 """
 from __future__ import annotations
 
 import contextlib
+import math
 from collections import Counter
 from typing import Any, Callable
 
@@ -317,3 +323,103 @@ def fly_through_kits(eng, link, n: int, events: str = "finish", *, deliver: bool
             k += 1
     eng.end_stretch()
     return {"taus": taus, "counts": counts, "checks": checks}
+
+
+class _ScoredWatch:
+    """``on_tick`` of a flight: each tick's time, true distance and thrust, the modes and
+    reasons as they change; a stretch's ticks from its records (``on_stretch``)."""
+
+    def __init__(self, sim, link) -> None:
+        self.sim, self.wall, self.faults = sim, sim.world.walls[0], link.faults
+        self.t, self.x, self.tau, self.modes = [], [], [], []
+
+    def _mode(self, e) -> None:
+        if not self.modes or self.modes[-1][1:] != (e.mode, e.mode_reason):
+            self.modes.append((round(e.t, 6), e.mode, e.mode_reason))
+
+    def __call__(self, e) -> None:
+        from sim.truth import true_wall_state
+        if self.faults is not None:
+            self.faults.on_tick(e, e.t)
+        sim = self.sim
+        self.t.append(e.t)
+        self.x.append(true_wall_state(sim.eta, sim.nu, self.wall)[0])
+        self.tau.append(e.tau.copy())
+        self._mode(e)
+
+    def stretch_room(self, e, sp_out: np.ndarray) -> int:
+        quiet = getattr(self.faults, "quiet_until", None)
+        if self.faults is not None and (quiet is None or quiet(e.t) - e.t < 2 * e.config.period_s):
+            return -1
+        sp = e.follower.setpoint
+        sp_out[0], sp_out[1], sp_out[2], sp_out[3] = sp.x_d, sp.psi_d_deg, sp.z_d, sp.ydot_d
+        if self.faults is None:
+            return 10 ** 9
+        return int(min((quiet(e.t) - e.t) / e.config.period_s, 1e9)) - 1
+
+    def on_stretch(self, recs: np.ndarray, fixes=()) -> None:
+        from sim.stretch import RECORD_COLUMNS
+        from sim.truth import true_wall_state
+        eta0 = RECORD_COLUMNS.index("state0")
+        for r in recs:
+            eta = r[eta0:eta0 + 6]
+            self.t.append(float(r[0]))
+            self.x.append(true_wall_state(eta, r[eta0 + 6:eta0 + 12], self.wall)[0])
+            self.tau.append(np.array(r[10:14]))
+
+
+def fly_scored(text: str, duration_s: float, how: str = "tick", commands: tuple = (),
+        link_wrap=None) -> dict:
+    """Fly the scenario ``text`` for ``duration_s``: ``how`` "tick" (every tick walks) or
+    "stretch" (compiled stretches where they are exact); ``commands`` ``(t, cmd)`` given
+    after the tick at ``t``; ``link_wrap(link)`` the link the engine is given (a fault of the
+    test's). Returns the ticks' time, true distance and thrust, the contacts, the modes, the
+    alerts, the commands' answers and the stretch statistics."""
+    from core.clock import run_lockstep as run_per_tick
+    from core.engine import Engine
+    from sim.scenario import build, parse_scenario
+    from sim.stretch import StretchStats, run_lockstep
+    sim, link, cfg = build(parse_scenario(text, "flight", "test"), 1, "fix")
+    eng = Engine(link if link_wrap is None else link_wrap(link), cfg)
+    alerts: list = []
+    raise_alert = eng._alert
+
+    def alert(level: str, msg: str) -> None:
+        alerts.append((round(eng.t, 6), level, msg))
+        raise_alert(level, msg)
+
+    eng._alert = alert
+    if how == "tick":
+        eng.calm_ticks = False
+    assert eng.command({"op": "arm"})["ok"]
+    watch, acks, t0, stats = _ScoredWatch(sim, link), [], 0.0, StretchStats()
+    for t, cmd in tuple(commands) + ((duration_s, None),):
+        if how == "tick":
+            run_per_tick(eng, link, t - t0, watch)
+        else:
+            run_lockstep(eng, link, t - t0, watch, stats=stats)
+        watch._mode(eng)
+        if cmd is not None:
+            acks.append((eng.t, eng.mode, eng.command(cmd)))
+        t0 = t
+    x = np.array(watch.x)
+    return {"t": np.array(watch.t), "x": x, "tau": np.array(watch.tau),
+            "closest_m": float(x.min()) if x.size else math.inf,
+            "contacts": len(sim.contacts), "modes": watch.modes, "alerts": alerts,
+            "acks": acks, "stretched": stats.stretched, "engine": eng}
+
+
+class FlightPairs(dict):
+    """Flights by ``(name, "tick" / "stretch")``, ``fly((name, how))`` each (a module-level
+    function: it runs in a worker process), the pair of a name flown in two processes when a
+    test first asks for one of them: a test flies at most its own pair (within its timeout)."""
+
+    def __init__(self, fly: Callable) -> None:
+        super().__init__()
+        self._fly = fly
+
+    def __missing__(self, key):
+        from sim.experiments.executor import run_tasks
+        pair = [(key[0], "tick"), (key[0], "stretch")]
+        self.update(zip(pair, run_tasks(self._fly, pair, jobs=2)))
+        return self[key]

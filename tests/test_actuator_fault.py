@@ -125,24 +125,26 @@ def _surge_alerts(log: _Log) -> list[tuple[float, str, str]]:
     return [a for a in log.alerts if a[2].startswith("surge not responding")]
 
 
-def test_stuck_surge_driving_into_the_wall_is_evaded_held_off_and_cut_only_when_clear():
-    """Run 203: stuck +10 N at 73.8 s for 13.6 s. Before: 15 contacts from 82.9 s."""
+def test_stuck_surge_driving_into_the_wall_is_evaded_and_held_off_in_the_runs_current():
+    """Run 203: stuck +10 N at 73.8 s for 13.6 s. Before: 15 contacts from 82.9 s. Its
+    current sets the vehicle onto the wall at 0.036 m/s (0.052 m/s at 314 deg): once clear
+    the evasion is not disarmed (session 16 cut it here, the integrator holding under 1 N:
+    review 17's finding 2) but holds off the wall until the surge answers again."""
     r = _fly(campaign_run("seed 1 run 203", **RUN_203), 92.0)
     log, eng = r["log"], r["engine"]
     assert r["contacts"] == [] and r["clearance"] > 1.0, (r["contacts"], r["clearance"])
-    (t_alert, level, text), = _surge_alerts(log)
+    (t_alert, level, text), (t_hold, level_hold, hold) = _surge_alerts(log)
     assert level == "alarm" and 73.8 < t_alert < 73.8 + 4.0, (t_alert, text)
     assert "unexplained" in text and "closing" in text and "N ahead" in text
     # the evasion: TOO NEAR with the reason, turned well off the wall, full sway
     evading = [m for m in log.modes if m[1] == "TOO NEAR" and "surge not responding" in m[2]]
     assert evading and evading[0][0] == t_alert and "yawing to" in evading[0][2]
-    # FAILSAFE (thrusters cut) only once clear, x >= x_d 2.5 m, never near the wall
-    (t_fs, _, why), = [m for m in log.modes if m[1] == "FAILSAFE"]
-    assert "clear of the wall" in why and "disarmed" in why, why
-    assert r["x_at"][round(t_fs, 2)][1] >= 2.5 and r["x_at"][round(t_fs, 2)][0] > 2.0
-    assert r["thrust_unarmed"] == 0.0          # disarmed: zero thrust, stuck or not
-    # the operator re-arms 2 s after the fault cleared and the wall is taken up again
-    assert [m[1] for m in log.modes if m[0] > t_fs] == ["SEARCHING", "SERVOING"]
+    # clear of the wall (x >= x_d 2.5 m), held off it: the sea pushes it onto the wall
+    assert level_hold == "alarm" and "the sea pushes it onto the wall" in hold, hold
+    assert "not disarmed, holding off the wall" in hold and r["x_at"][round(t_hold, 2)][1] >= 2.5
+    assert "FAILSAFE" not in [m[1] for m in log.modes]
+    # the surge answers again (the fault over at 87.4 s): the wall taken up again
+    assert [m[1] for m in log.modes if m[0] > t_hold] == ["SERVOING"]
     assert eng.mode == "SERVOING"
 
 
@@ -161,13 +163,18 @@ def test_stuck_surge_that_frees_itself_is_evaded_then_servoing_resumes_without_f
 def test_surge_stuck_full_ahead_on_the_approach_is_turned_80_deg_off_and_never_touches():
     r = _fly(parse_scenario(FULL_AHEAD, "full", "stuck full ahead"), 20.0)
     log = r["log"]
-    (t_alert, _, _), = _surge_alerts(log)
+    (t_alert, _, _), (_, _, hold) = _surge_alerts(log)   # (the fault; the hold)
+    assert "holding off the wall" in hold
     assert t_alert < 0.5 + 5.0
     evading = [m for m in log.modes if m[1] == "TOO NEAR"]
     assert "yawing to +80 deg" in evading[0][2]
     assert r["contacts"] == [] and r["clearance"] > 0.6, r["clearance"]
-    (t_fs, _, why), = [m for m in log.modes if m[1] == "FAILSAFE"]
-    assert r["x_at"][round(t_fs, 2)][1] >= 2.5 and "clear of the wall" in why
+    # clear of the wall 13 s after the fault, 18 s after the arm: the distance integrator has
+    # not learnt the sea (3 of its time constants, 30 s): held off the wall, never disarmed
+    (t_hold, _, why), = [m for m in log.modes if "holding off the wall" in m[2]]
+    assert r["x_at"][round(t_hold, 2)][1] >= 2.5 and "clear of the wall" in why
+    assert "nothing tells the sea yet (the distance integrator has learnt only for " in why
+    assert "FAILSAFE" not in [m[1] for m in log.modes]
 
 
 def test_stuck_surge_running_away_from_the_wall_is_cut_at_once_and_taken_up_after_rearm():

@@ -25,7 +25,8 @@ import pytest
 from core.drivers import LinkError
 from core.drivers.mavlink import MavlinkAutopilot, mavlink, mavlink2_connection
 from core.engine import DISARMED, FOREIGN_ARM_REASON, SEARCHING, SERVOING, Engine
-from core.engine.config import CORE_ARM_REASON, LINK_FAULT_PREFIX, LINK_FAULT_RESUME_S
+from core.engine.config import (CORE_ARM_REASON, LINK_FAULT_PREFIX, LINK_FAULT_RESUME_S,
+                                LINK_FAULT_RESUMES)
 from core.hwlink import autopilot_fault
 from sim.scenario import build, load_scenario
 
@@ -100,12 +101,15 @@ def test_a_heartbeat_gap_in_a_current_holds_neutral_names_it_and_the_flight_resu
     assert all(not tau.any() and not cmd.any() for _, _, _, tau, cmd, _ in during)   # neutral
     reasons = {r for _, _, r, _, _, _ in during}
     assert reasons == {f"{LINK_FAULT_PREFIX}autopilot heartbeat lost (none from sysid 1 for over 3 s; "
-                       f"the last said armed): neutral thrust; the flight resumes if the link reports "
-                       f"armed again within {LINK_FAULT_RESUME_S:g} s"}, reasons
+                       f"the last said armed): {LINK_FAULT_RESUMES}"}, reasons
+    assert LINK_FAULT_RESUMES == ("neutral thrust; the flight resumes if the link reports armed "
+                                  "again within 15 s of link faults in any 60 s")
     assert all(r not in (FOREIGN_ARM_REASON, CORE_ARM_REASON) for _, _, r, _, _, _ in rows)
     assert not any("must arm again" in r for _, _, r, _, _, _ in rows)
     after = [r for r in rows if r[0] >= t0 + gap]
-    assert after[0][1] == SEARCHING                        # resumed, the operator's arm kept
+    # resumed, the operator's arm kept: no new start (the fix since arming kept, review 17's
+    # finding 4), the wall taken up at once
+    assert after[0][1] == SERVOING and eng.mode_state.fix_since_arm
     assert eng.mode == SERVOING and eng.armed and eng.mode_state.operator_armed
     assert closest > 1.2, closest                          # pushed back off the wall: no contact
     assert rows[-1][5] > 2.0

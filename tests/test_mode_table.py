@@ -277,8 +277,10 @@ def test_a_guard_skipped_when_its_needs_gives_none_would_give_none(scenario, sec
         guards = {**Engine.guards, need: checked}
         calm_ticks = False   # (the walk's claim, judged on every tick: no calm ticks)
 
-    sc = (parse_scenario(FULL_AHEAD, "full-ahead", "test") if scenario == "full-ahead"
-          else load_scenario(scenario))
+    # (full-ahead with ki_x 20: its distance integrator learns the calm within the flight,
+    # 3 of its 1.1 s time constants, so that the surge FAILSAFE cuts once clear)
+    sc = (parse_scenario(FULL_AHEAD + "\n[gains]\nki_x = 20.0\n", "full-ahead", "test")
+          if scenario == "full-ahead" else load_scenario(scenario))
     _, link, cfg = build(sc, 1, fidelity="fix")
     eng = CheckedEngine(link, cfg)
     assert eng.command({"op": "arm"})["ok"]

@@ -5,8 +5,9 @@ draws of seed 1 run 203, the thruster stuck for 60 s instead of 13.6 s) in a cur
 at the wall. The evasion carried the vehicle clear of the wall, and the surge FAILSAFE
 disarmed it there ("clear of the wall at 2.53 m ... disarmed"): with the thrust cut the current
 set it onto the wall the sonar still saw (34 contacts from 127 s at 0.1 m/s). A surge FAILSAFE
-now cuts only when nothing pushes the vehicle onto the wall (``core.engine.evasion.sea_pushes``:
-the force the distance integrator held off the wall before the fault); otherwise the evasion
+now cuts only on the evidence that nothing pushes the vehicle onto the wall
+(``core.engine.evasion.sea_calm``: the force the distance integrator held off the wall before
+the fault, once it has learnt; tests/test_surge_cut_evidence.py); otherwise the evasion
 holds off the wall with sway and yaw, the reason says why, and it ends when the surge responds
 again. Flown per tick (the ladder's calm off) and as ``sonarservo run --fidelity fix`` flies
 it (compiled stretches), scored on the simulator's true state.

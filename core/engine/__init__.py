@@ -133,6 +133,9 @@ class Engine(ModeLadder, ControlLaws, Perception, LostWall, Evasion, Ident, Watc
         #: everything the mode machine keeps: the mode and its reason, the operator's arm, the
         #: failsafe, lost-wall, evasion and IDENT sub-states (core.engine.machine.ModeState)
         self.mode_state = ModeState()
+        #: the link faults of the last LINK_FAULT_WINDOW_S, ((start, end), ...) s, the last
+        #: one's end the latest tick it lasted (core.engine.ladder ``note_disarmed``)
+        self._link_faults: tuple = ()
         self.alerts: deque[dict] = deque(maxlen=50)
         self.stats = _Stats(period_s=cfg.period_s)
         self._last_tick_t: float | None = None
@@ -210,6 +213,9 @@ class Engine(ModeLadder, ControlLaws, Perception, LostWall, Evasion, Ident, Watc
         self._pre_turn: tuple[float, float] | None = None
         self.mode_state.lost = LostState()
         self.mode_state.failsafe = FailsafeState()
+        #: after a surge FAILSAFE's cut, x - 2 sigma_x below which the wall's closing alarms
+        #: (core.engine.evasion ``surge_cut_closing``), None: no cut watched
+        self._cut_watch: float | None = None
 
     def _alert(self, level: str, text: str) -> None:
         self.alerts.append({"t": self.t, "level": level, "text": text})

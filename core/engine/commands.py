@@ -119,7 +119,7 @@ class Commands:
         self.detector.reset()
         self.fusion.reset(self.t)
         self.estimate = self.fusion.propagate(self.t)
-        self.follower.reset_integral()
+        self.follower.reset_integral(self.t)
         self.consistency.reset()
         self._consistency_alerted = False
         self.surge_monitor.reset()

@@ -53,14 +53,21 @@ CORE_ARM_REASON = ("vehicle still armed from this core's own arm, which has ende
                    "disarmed until its operator arms")
 #: How long a link fault (the autopilot's heartbeat lost, its flight mode switched: the link's
 #: ``fault``) may last, the vehicle armed, with the operator's arm kept, s: neutral thrust
-#: throughout, and the flight resumes (SEARCHING) when the link reports armed in its mode again
-#: within it; beyond it the operator's arm ends. Long enough for a tether's Ethernet or a
+#: throughout, and the flight resumes (through the ladder's guards: not a new start) when the
+#: link reports armed in its mode again; once the link faults add up to more than it within
+#: any LINK_FAULT_WINDOW_S (a heartbeat that flaps adds up too), the operator's arm ends. Long enough for a tether's Ethernet or a
 #: companion's MAVLink router to come back (seconds), and under ArduSub's GCS failsafe's
 #: reach (FS_GCS_TIMEOUT, 5 s by default: a vehicle that stops hearing the core disarms itself,
 #: and its heartbeat comes back saying so). A fault longer than this is no hiccup: the
 #: operator looks before the thrusters start again.
 LINK_FAULT_RESUME_S = 15.0
+#: the window the link faults' time is counted over, s (LINK_FAULT_RESUME_S in it at most)
+LINK_FAULT_WINDOW_S = 60.0
 LINK_FAULT_PREFIX = "link fault: "
+#: how a link fault's reason ends while the operator's arm is kept (core.engine.ladder)
+LINK_FAULT_RESUMES = (f"neutral thrust; the flight resumes if the link reports armed again "
+                      f"within {LINK_FAULT_RESUME_S:g} s of link faults in any "
+                      f"{LINK_FAULT_WINDOW_S:g} s")
 
 
 def _standoff_outside_min_range(cfg: "EngineConfig", key) -> None:

@@ -11,6 +11,7 @@ import numpy as np
 
 from core.actuator_monitor import EVENTS, surge_step_sonar
 from core.control import evasion_control, evasion_heading, saturate, terminal_speed
+from core.control import nearest_wall_py as nearest_wall
 from core.fossen import wrap
 from core.fusion import Estimate, distance_rate
 from core.engine.config import DVL_FRESH_S, EVADE_SIDE_DEG, TOO_NEAR_HYSTERESIS_M
@@ -25,9 +26,20 @@ _NO_NU = (math.nan,) * 6
 #: a fix captured within this of the tick, s, is the sonar's word on a surge fault's cut
 #: (:func:`sonar_disagrees`)
 SONAR_AGREES_S = 1.0
-#: the force onto the wall, N, from which the sea is taken to push the vehicle there
-#: (:func:`sea_pushes`): a surge FAILSAFE does not cut the thrust then
+#: the force onto the wall, N, from which the evasion's heading counts a current the distance
+#: integrator learnt (:func:`sea_current_mps`)
 SEA_PUSH_N = 1.0
+#: a current under this, m/s, is calm for a surge FAILSAFE's cut (:func:`sea_calm`): left to
+#: drift from the clear distance (>= 1.2 m), it takes over 2 min to reach the wall, and the
+#: fixes show it closing (:func:`surge_cut_closing`) within half a minute
+CALM_SEA_MPS = 0.01
+#: the distance integrator has learnt the sea this many of its time constants after it
+#: started over (:func:`sea_calm`: 1 - e^-3, 95 % of a steady push)
+LEARNT_TIME_CONSTANTS = 3.0
+#: after a cut, each time the fixes put the wall this much nearer than at the cut (or the
+#: last alarm), m, the operator is alarmed (:func:`surge_cut_closing`): beyond the waves'
+#: heave of an unpowered hull, a few seconds of a current that sets it onto the wall
+CUT_CLOSING_M = 0.3
 #: a holding evasion's sway fades from full at the clear distance to none this far beyond
 #: it, m (:meth:`Evasion._evade_control`)
 EVADE_HOLD_BAND_M = 0.5
@@ -52,30 +64,97 @@ def sonar_disagrees(e, s: Situation) -> str | None:
             f"the estimate is wrong, not disarmed")
 
 
-def sea_pushes(e) -> str | None:
-    """Why the sea would set the vehicle onto the wall once its thrust is cut (a surge
-    FAILSAFE's disarm leaves it to drift), or None when nothing says so: the force the wall
-    modes' distance integrator held off the wall (``WallFollower.integral_force``, into the
-    wall, N), a steady current's push learnt on the fixes before the fault (the evasion's law
-    leaves the integrators frozen), at least :data:`SEA_PUSH_N` away from the wall. (The surge
-    monitor's residual and the station observer's estimate cannot tell the sea from the
-    stuck thruster's own force while it is powered: the integrator learnt it before.)"""
-    held = -float(e.follower.integral_force[0])
-    if not held >= SEA_PUSH_N:
+def _held_N(e) -> float:
+    """The force the wall modes' distance integrator holds off the wall, N
+    (``WallFollower.integral_force``, into the wall, negated)."""
+    return -float(e.follower.integral_force[0])
+
+
+def integrator_time_constant_s(e) -> float:
+    """The time in which the distance integrator learns a steady push, s: the distance loop's
+    stiffness (eq. 7's k_x through eq. 8's k_u and the surge row's linear damping,
+    ``k_x (k_u + X_u)``, ~22 N/m with the default gains) over ``ki_x`` (11 s); inf when
+    ``ki_x`` is 0 (it learns nothing)."""
+    g = e.follower.gains
+    if not g.ki_x > 0.0:
+        return math.inf
+    return g.kx * (g.ku + float(e.model.Dl[0])) / g.ki_x
+
+
+def sea_calm_limit_N(e) -> float:
+    """The force, N, of the current :data:`CALM_SEA_MPS` on the hull (the surge row's
+    damping, ``X_u c + X_u|u| c^2``): below it the integrator's word is that nothing pushes."""
+    m, c = e.model, CALM_SEA_MPS
+    return float(m.Dl[0]) * c + float(m.Dq[0]) * c * c
+
+
+def sea_calm(e, s: Situation) -> str | None:
+    """The positive evidence that nothing would set the vehicle onto the wall once a surge
+    FAILSAFE cut its thrust (a cut leaves it to drift), or None when there is none (the
+    evasion then holds off the wall: :func:`evasion_holds_clear`; a cut pushed astern is not
+    made). The one witness of the sea before the fault is the wall modes' distance
+    integrator (``WallFollower.integral_force``: the surge monitor's residual and a station
+    observer's estimate cannot tell the sea from the stuck thruster's own force while it is
+    powered; the evasion's law leaves the integrators frozen), and it speaks only when
+
+    - it is on (``ki_x`` > 0: else it holds 0 whatever the sea), and
+    - it has learnt: it started over from zero (an arm, a disarmed tick, a corner turn, its
+      gain changed: ``WallFollower.integral_from``) at least :data:`LEARNT_TIME_CONSTANTS`
+      of its time constants ago (:func:`integrator_time_constant_s`: 95 % of a steady push),
+      and
+    - what it holds off the wall is below the force of a current of :data:`CALM_SEA_MPS`
+      (:func:`sea_calm_limit_N`; a push away from the wall counts as calm).
+
+    A calm sea says so (the waves' mean push is within +-0.3 N of 0; a 0.02 m/s current
+    holds 0.1-0.3 N, 0.04 m/s 0.5-0.7 N). Returns the evidence, worded for the reason."""
+    held = _held_N(e)
+    if not (_integrator_tells(e, s.t) and held < sea_calm_limit_N(e)):
         return None
-    return (f"the sea pushes it onto the wall (the distance integrator held {held:.1f} N off "
-            f"it before the fault: a current)")
+    return (f"nothing pushes it onto the wall (the distance integrator, learning for "
+            f"{s.t - e.follower.integral_from:.0f} s, holds {held:+.2f} N off it, under a "
+            f"{CALM_SEA_MPS:g} m/s current's {sea_calm_limit_N(e):.2f} N)")
 
 
-def sea_current_mps(e) -> float:
-    """The speed at which the sea sets the vehicle onto the wall, m/s, when it pushes it there
-    (:func:`sea_pushes`): the current whose drag on the hull is the force the distance
-    integrator held (:func:`core.control.terminal_speed` of the surge row's damping); else 0
-    (the evasion's heading then as without a current)."""
-    if sea_pushes(e) is None:
+def sea_may_push(e, s: Situation) -> str:
+    """Why :func:`sea_calm` gives no evidence: what the reason of a hold (or of a cut not
+    made) says of the sea."""
+    tc = integrator_time_constant_s(e)
+    if tc == math.inf:
+        return ("nothing tells the sea (the distance integrator is off, ki_x 0): it may push "
+                "it onto the wall")
+    learnt = s.t - e.follower.integral_from
+    if not _integrator_tells(e, s.t):
+        since = ("since an integral gain changed" if learnt != learnt
+                 else f"for {learnt:.1f} s since it started over")
+        return (f"nothing tells the sea yet (the distance integrator has learnt only {since}, "
+                f"under {LEARNT_TIME_CONSTANTS:g} x its {tc:.0f} s): it may push it onto the "
+                f"wall")
+    return (f"the sea pushes it onto the wall (the distance integrator held {_held_N(e):.1f} N "
+            f"off it before the fault: a current)")
+
+
+def _integrator_tells(e, t: float) -> bool:
+    """The distance integrator is on and has learnt the sea by ``t`` (s): :func:`sea_calm`'s
+    first two conditions."""
+    tc = integrator_time_constant_s(e)
+    return tc < math.inf and t - e.follower.integral_from >= LEARNT_TIME_CONSTANTS * tc
+
+
+def sea_current_mps(e, t: float) -> float:
+    """The speed at which the sea sets the vehicle onto the wall at ``t``, m/s, for the
+    evasion's heading: when the distance integrator has learnt the sea (:func:`sea_calm`'s
+    conditions) and holds at least :data:`SEA_PUSH_N` off the wall, the current whose drag
+    on the hull is that force (:func:`core.control.terminal_speed` of the surge row's
+    damping), 0 when it holds less; when it cannot tell (ki_x 0, not learnt), inf: the worst
+    current, the heading at its upper bound (``core.control.EVADE_HEADING_DEG``; with
+    ki_x 0 in 0.2 m/s the current-blind 67 deg closed on the wall)."""
+    if not _integrator_tells(e, t):
+        return math.inf
+    held = _held_N(e)
+    if not held >= SEA_PUSH_N:
         return 0.0
     m = e.model
-    return terminal_speed(-float(e.follower.integral_force[0]), float(m.Dl[0]), float(m.Dq[0]))
+    return terminal_speed(held, float(m.Dl[0]), float(m.Dq[0]))
 
 
 def _clear_distance(e) -> float:
@@ -230,10 +309,9 @@ def surge_pushed_astern(e, s: Situation) -> str | None:
         return None
     m = e.surge_monitor
     why = sonar_disagrees(e, s)
-    if why is None and s.est.x >= e.config.min_standoff_m + TOO_NEAR_HYSTERESIS_M:
-        push = sea_pushes(e)   # (the cut's row then leaves it armed: say why)
-        if push is not None:
-            why = f"{push}: not disarmed"
+    if (why is None and s.est.x >= e.config.min_standoff_m + TOO_NEAR_HYSTERESIS_M
+            and sea_calm(e, s) is None):   # (the cut's row then leaves it armed: say why)
+        why = f"{sea_may_push(e, s)}: not disarmed"
     return (f"surge not responding at {s.est.x:.2f} m from the wall: {m.summary()} "
             f"for {m.config.detect_s:g} s; about {m.command_N + m.residual_N:+.0f} N astern"
             + (f"; {why}" if why is not None else ""))
@@ -241,17 +319,21 @@ def surge_pushed_astern(e, s: Situation) -> str | None:
 
 @guard
 def surge_pushed_astern_clear_of_wall(e, s: Situation) -> str | None:
-    """... beyond the standoff + 0.2 m: the thrusters cut where it is, within the sonar's
-    reach for the operator's re-arm (nearer, the ladder goes on: it is moving away)."""
+    """... beyond the standoff + 0.2 m and nothing pushing it back (:func:`sea_calm`'s
+    evidence): the thrusters cut where it is, within the sonar's reach for the operator's
+    re-arm (nearer, or without that evidence, the ladder goes on: it is moving away)."""
     if s.surge_event != "fault":
         return None
     x, cfg, m = s.est.x, e.config, e.surge_monitor
     clear = cfg.min_standoff_m + TOO_NEAR_HYSTERESIS_M
     if not (_pushed_astern(e, s) and math.isfinite(x) and x >= clear) \
-            or sonar_disagrees(e, s) is not None or sea_pushes(e) is not None:
+            or sonar_disagrees(e, s) is not None:
         return None   # (then the alarm's row says so)
+    calm = sea_calm(e, s)
+    if calm is None:
+        return None
     return (f"surge not responding (pushed astern against X {m.command_N:+.0f} N); opening at "
-            f"{-m.closing_mps:.2f} m/s at {x:.2f} m from the wall: disarmed")
+            f"{-m.closing_mps:.2f} m/s at {x:.2f} m from the wall, {calm}: disarmed")
 
 
 @guard
@@ -268,7 +350,7 @@ def surge_not_responding(e, s: Situation) -> str | None:
         side = 1 if psi > 0 else -1
     else:
         side = e._travel() or 1
-    psi_e = evasion_heading(force, e.model, side, sea_current_mps(e))
+    psi_e = evasion_heading(force, e.model, side, sea_current_mps(e, s.t))
     s.found["evasion"] = EvasionState(since=s.t, psi_e=psi_e, force_N=force)
     return (f"surge not responding ({force:+.0f} N ahead against X {m.command_N:+.0f} N): "
             f"yawing to {math.degrees(psi_e):+.0f} deg, full sway off the wall")
@@ -301,30 +383,33 @@ def end_evasion(e, s: Situation | None) -> None:
 @guard
 def evasion_clear_of_wall(e, s: Situation) -> str | None:
     """Still not responding, clear of the wall (x >= max(x_d, standoff + 0.2 m)), moving
-    away and nothing pushing it back (:func:`sea_pushes`): cut the thrusters (a stuck one
-    stops only unpowered); never earlier, where a vehicle left to drift would reach the
-    wall, nor where the sea would carry it there (:func:`evasion_holds_clear`)."""
+    away and the evidence that nothing pushes it back (:func:`sea_calm`): cut the thrusters
+    (a stuck one stops only unpowered); never earlier, where a vehicle left to drift would
+    reach the wall, nor without that evidence (:func:`evasion_holds_clear`)."""
     clear = _evasion_clear(e, s)
-    if clear is None or sea_pushes(e) is not None:
+    calm = sea_calm(e, s) if clear is not None else None
+    if calm is None:
         return None
     ev, m = e.mode_state.evasion, e.surge_monitor
     return (f"surge not responding for {s.t - ev.since:.1f} s; clear of the wall at "
-            f"{s.est.x:.2f} m (>= {clear:g} m), opening at {-m.closing_mps:.2f} m/s: disarmed")
+            f"{s.est.x:.2f} m (>= {clear:g} m), opening at {-m.closing_mps:.2f} m/s, "
+            f"{calm}: disarmed")
 
 
 @guard
 def evasion_holds_clear(e, s: Situation) -> str | None:
-    """Clear of the wall as :func:`evasion_clear_of_wall` has it, but the sea pushes the
-    vehicle onto the wall (:func:`sea_pushes`): not disarmed (it would drift back onto the
-    wall the sonar sees); the evasion holds off the wall with the thrusters that answer,
-    sway and yaw (:func:`hold_clear`), until the surge responds again."""
+    """Clear of the wall as :func:`evasion_clear_of_wall` has it, but no evidence that
+    nothing pushes the vehicle onto the wall (:func:`sea_calm`; the default: a current, or
+    an integrator that cannot tell): not disarmed (it might drift back onto the wall the
+    sonar sees); the evasion holds off the wall with the thrusters that answer, sway and
+    yaw (:func:`hold_clear`), until the surge responds again."""
     ev = e.mode_state.evasion
     if ev is None or ev.holding:
         return None
     clear = _evasion_clear(e, s)
-    push = sea_pushes(e) if clear is not None else None
-    if push is None:
+    if clear is None or sea_calm(e, s) is not None:
         return None
+    push = sea_may_push(e, s)
     return (f"surge not responding for {s.t - ev.since:.1f} s; clear of the wall at "
             f"{s.est.x:.2f} m (>= {clear:g} m), but {push}: not disarmed, holding off the "
             f"wall with sway and yaw ({clear:g}-{clear + EVADE_HOLD_BAND_M:g} m)")
@@ -361,10 +446,56 @@ def note_hold_nearing(e, s: Situation | None) -> None:
 @action
 def latch_surge_failsafe(e, s: Situation | None) -> None:
     """FAILSAFE for a surge thruster that does not respond: latched, zero thrust, the
-    evasion over (the link is disarmed just after: :func:`disarm_link`)."""
+    evasion over (the link is disarmed just after: :func:`disarm_link`); the wall's
+    distance at the cut watched (:func:`surge_cut_closing`)."""
     ms = e.mode_state
     ms.evasion = None
     ms.failsafe = FailsafeState(latched=True, action="zero", keep_clear=None)
+    est = e.estimate if s is None else s.est
+    near = nearest_wall(est.x, est.var_x) if est is not None else math.nan
+    e._cut_watch = near - CUT_CLOSING_M if math.isfinite(near) else None
+
+
+def _cut_near(e, s: Situation) -> float:
+    """The estimate's ``x - 2 sigma_x`` (:func:`core.control.nearest_wall`), m; its x when
+    that is not finite (NaN without one)."""
+    x = s.est.x
+    near = nearest_wall(x, s.est.var_x)
+    return near if math.isfinite(near) else x
+
+
+@guard
+def surge_cut_closing(e, s: Situation) -> str | None:
+    """After a surge FAILSAFE's cut (latched, disarmed, drifting), the fixes put the wall
+    :data:`CUT_CLOSING_M` nearer than at the cut (than at the last such alarm): the evidence
+    the cut read was wrong, the sea sets the vehicle onto the wall. The operator's alarm
+    (again at each further :data:`CUT_CLOSING_M`); the arm stays the operator's (an arm
+    out of the FAILSAFE flies again, the evasion holding off the wall while the surge does
+    not respond: its integrators start over, :func:`sea_calm` has no evidence)."""
+    watch = e._cut_watch
+    if watch is None or not e.mode_state.failsafe.latched:
+        return None
+    near = _cut_near(e, s)
+    if not near < watch:
+        return None
+    return (f"the wall closes after the surge FAILSAFE's cut: {s.est.x:.2f} m ({near:.2f} m "
+            f"within 2 sigma, {watch + CUT_CLOSING_M:.2f} m at the cut or the last alarm): "
+            f"something sets the drifting vehicle onto the wall; arm to hold off it again")
+
+
+@quiet("surge_cut_closing")
+def surge_cut_closing_calm(e, s: Situation, calm: Calm) -> float | None:
+    """No cut watched (or no latch): none ever; else none while ``x - 2 sigma_x`` stays at or
+    above the watched distance (the calm's watch)."""
+    if e._cut_watch is None or not e.mode_state.failsafe.latched:
+        return math.inf
+    return calm.watch_near(e._cut_watch)
+
+
+@action
+def note_cut_closing(e, s: Situation) -> None:
+    """The next alarm :data:`CUT_CLOSING_M` nearer still."""
+    e._cut_watch = _cut_near(e, s) - CUT_CLOSING_M
 
 
 @action

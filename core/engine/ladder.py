@@ -21,7 +21,8 @@ from core.fusion import Estimate
 from core.modes import DISARMED, MODE_TABLE, TOO_NEAR, ModeTable, Transition
 from core.engine.config import (COMPARISON_REJECTIONS, CORE_ARM_REASON, CORNER_DONE_DEG,
                                 FOREIGN_ARM_ALERT_S, FOREIGN_ARM_REASON, HEALTH_CHECK_S,
-                                LINK_FAULT_PREFIX, LINK_FAULT_RESUME_S, STRONG_FIX_FACTOR,
+                                LINK_FAULT_PREFIX, LINK_FAULT_RESUME_S, LINK_FAULT_RESUMES,
+                                LINK_FAULT_WINDOW_S, STRONG_FIX_FACTOR,
                                 TOO_NEAR_HYSTERESIS_M)
 from core.engine.machine import (ACTIONS, CALM_MARGIN_S, GUARDS, QUIET, STILL, TICK_LOOKS, Calm,
                                  Situation, action, calm_watches_hold, guard, quiet, still)
@@ -497,27 +498,34 @@ def contradicts(e, fix) -> bool:
 
 @action
 def note_disarmed(e, s: Situation) -> None:
-    """Not armed: why, kept for the row; no fix since arming.
+    """Not armed: why, kept for the row; no fix since arming (but through a link fault).
 
     The link's ``fault`` (core.link: the autopilot's heartbeat lost, its flight mode switched,
     the vehicle armed still) is no disarm: the operator's arm is kept, neutral thrust, the reason
-    names the fault, and the flight resumes when the link reports armed again within
-    ``LINK_FAULT_RESUME_S``; beyond it the operator's arm ends. The autopilot reporting
-    disarmed clears the operator's arm: the operator arms again. Armed from elsewhere is a
-    precondition, never a trigger, with a warning every ``FOREIGN_ARM_ALERT_S``; "elsewhere"
-    is not the core's own arm (the link's ``armed_by_core``)."""
+    names the fault, a warning when it begins (:func:`_count_link_fault`), an alarm when a fix
+    during it puts the wall inside the standoff (:func:`_fault_fix_alarm`), and the flight
+    resumes when the link reports armed again: no new start (the fix since arming and the
+    integrators kept, the ladder's guards judging the estimate: TOO NEAR inside the standoff),
+    while the link faults add up to ``LINK_FAULT_RESUME_S`` or less within the last
+    ``LINK_FAULT_WINDOW_S``; beyond it the operator's arm ends (a heartbeat that flaps too).
+    The autopilot reporting disarmed clears the operator's arm: the operator arms again.
+    Armed from elsewhere is a precondition, never a trigger, with a warning every
+    ``FOREIGN_ARM_ALERT_S``; "elsewhere" is not the core's own arm (the link's
+    ``armed_by_core``)."""
     if s.armed:
         return
     ms = e.mode_state
     why = "link disarmed"
     if ms.operator_armed:
         fault = link_fault(e.link)
-        if fault is not None and fault[1] <= LINK_FAULT_RESUME_S:
-            why = (f"{LINK_FAULT_PREFIX}{fault[0]}: neutral thrust; the flight resumes if the link "
-                   f"reports armed again within {LINK_FAULT_RESUME_S:g} s")
+        total = _count_link_fault(e, s.t, fault)
+        if fault is not None and total <= LINK_FAULT_RESUME_S:
+            why = f"{LINK_FAULT_PREFIX}{fault[0]}: {LINK_FAULT_RESUMES}"
+            _fault_fix_alarm(e, s)
         else:
             ms.operator_armed = False
-            why = (f"{LINK_FAULT_PREFIX}{fault[0]} for over {LINK_FAULT_RESUME_S:g} s: the operator "
+            why = (f"{LINK_FAULT_PREFIX}{fault[0]}; the link in fault {total:.1f} s of the last "
+                   f"{LINK_FAULT_WINDOW_S:g} s, for over {LINK_FAULT_RESUME_S:g} s: the operator "
                    f"must arm again" if fault is not None else
                    "link disarmed (the autopilot reports disarmed): the operator must arm again")
     elif e.link.armed:
@@ -526,7 +534,45 @@ def note_disarmed(e, s: Situation) -> None:
             ms.foreign_alert_t = s.t
             e._alert("warning", why)
     s.found["disarmed"] = why
-    ms.fix_since_arm = False
+    if not ms.operator_armed:   # (a link fault's neutral thrust keeps it: no new start)
+        ms.fix_since_arm = False
+
+
+def _count_link_fault(e, t: float, fault: tuple[str, float] | None) -> float:
+    """The link faults' time within the last ``LINK_FAULT_WINDOW_S`` before ``t``, s, this
+    tick's ``fault`` (its reason and how long it has lasted) counted in
+    (``Engine._link_faults``, the spans of the window: a fault that goes on extends its span,
+    one that begins after a gap starts a new one, with a warning)."""
+    window = LINK_FAULT_WINDOW_S
+    spans = [sp for sp in e._link_faults if sp[1] > t - window]
+    if fault is not None:
+        lasted = fault[1]
+        start = t - lasted if math.isfinite(lasted) and lasted >= 0.0 else t
+        if spans and start <= spans[-1][1] + 1.5 * e.config.period_s:
+            spans[-1] = (min(spans[-1][0], start), t, spans[-1][2])
+        else:
+            spans.append((start, t, False))
+            before = sum(b - max(a, t - window) for a, b, _ in spans[:-1])
+            e._alert("warning", f"{LINK_FAULT_PREFIX}{fault[0]}: neutral thrust, the operator's arm "
+                                f"kept (the link in fault {before:.1f} s of the last {window:g} s "
+                                f"before; the arm ends beyond {LINK_FAULT_RESUME_S:g} s)")
+    e._link_faults = tuple(spans)
+    return sum(b - max(a, t - window) for a, b, _ in spans)
+
+
+def _fault_fix_alarm(e, s: Situation) -> None:
+    """During a link fault (neutral thrust, the operator's arm kept), a fix captured since it
+    began that puts the wall inside the standoff + ``TOO_NEAR_HYSTERESIS_M`` (the sea sets
+    the vehicle onto the wall it cannot thrust away from): an alarm, once a fault."""
+    a, b, alarmed = e._link_faults[-1]
+    fix = e.last_fix
+    limit = e.config.min_standoff_m + TOO_NEAR_HYSTERESIS_M
+    if alarmed or fix is None or not fix.accepted or not fix.t >= a or not fix.x < limit:
+        return
+    e._link_faults = e._link_faults[:-1] + ((a, b, True),)
+    e._alert("alarm", f"{LINK_FAULT_PREFIX}a fix at {fix.t:.2f} s puts the wall {fix.x:.2f} m "
+                      f"away, inside the standoff + {TOO_NEAR_HYSTERESIS_M:g} m ({limit:g} m), "
+                      f"while the link's fault holds neutral thrust ({s.t - a:.1f} s)")
 
 
 def link_fault(link) -> tuple[str, float] | None:
@@ -548,7 +594,7 @@ _PASSING_REASONS = (FOREIGN_ARM_REASON, CORE_ARM_REASON)
 
 def _passing(reason: str) -> bool:
     return reason in _PASSING_REASONS or (reason.startswith(LINK_FAULT_PREFIX)
-                                          and reason.endswith(f"within {LINK_FAULT_RESUME_S:g} s"))
+                                          and reason.endswith(LINK_FAULT_RESUMES))
 
 
 @quiet("note_disarmed")
@@ -624,7 +670,24 @@ def wall_acquired_calm(e, s: Situation, calm: Calm) -> float | None:
 
 @guard
 def armed_no_fix_yet(e, s: Situation) -> str | None:
-    return "armed, no wall fix yet"
+    """Armed, no credible wall: no fix since arming, or a link fault's resume without a
+    fresh fix (its fix since arming kept: ``note_disarmed``), which keeps off a wall the
+    estimate still dead-reckons within the hold-off distance (``_station_keep_out``, as an
+    arm does: :func:`resume_keep_out`)."""
+    if not e.mode_state.fix_since_arm:
+        return "armed, no wall fix yet"
+    keep_out = e._station_keep_out()
+    s.found["keep_out"] = keep_out
+    return (f"link fault over, no fix for {s.fix_age:.1f} s" + (keep_out[1] if keep_out
+                                                               else ": station keeping"))
+
+
+@action
+def resume_keep_out(e, s: Situation) -> None:
+    """A link fault's resume into SEARCHING: the station hold kept off the dead-reckoned
+    wall (:func:`armed_no_fix_yet`'s finding), else started afresh by the law."""
+    keep_out = s.found.get("keep_out")
+    e.station_hold = keep_out[0] if keep_out is not None else None
 
 
 # -- 8. wall lost ---------------------------------------------------------------------------

@@ -10,7 +10,7 @@ import numpy as np
 
 from core.control import dynamic_control, integral_force_at_co, kinematic_control, saturate
 from core.fusion import Estimate
-from core.modes import FAILSAFE, Mode
+from core.modes import DISARMED, FAILSAFE, Mode
 from core.station import StationHold
 from core.engine.telemetry import _finite
 from core.engine.watchdog import ON_SONAR, SONAR_LOST
@@ -103,11 +103,15 @@ class ControlLaws:
         self.tau_raw, self.saturated = np.zeros(4), np.zeros(4, bool)
         self.errors = {"e_x": None, "e_psi_deg": None, "e_z": None, "e_ydot": None}
         self.tau_i = np.zeros(3)
-        if not (self.mode == FAILSAFE
-                and self.mode_state.failsafe.keep_clear in ("guard", SONAR_LOST)):
-            self.follower.reset_integral()  # disarmed or failsafe: integral action starts over
+        ms = self.mode_state
+        if not (self.mode == FAILSAFE and ms.failsafe.keep_clear in ("guard", SONAR_LOST)
+                or self.mode == DISARMED and ms.operator_armed):
+            # disarmed or failsafe: integral action starts over
+            self.follower.reset_integral(self.t)
         # (the guarded zero and the zero waiting for the sonar keep them, frozen: a hold-off
-        # they start begins with the force of the current that the wall modes had learnt)
+        # they start begins with the force of the current that the wall modes had learnt;
+        # and so does a link fault's neutral thrust, the operator's arm kept: its resume is
+        # no new start, core.engine.ladder ``note_disarmed``)
         return np.zeros(4)
 
     def _follow(self, est: Estimate, x_d: float | None = None, z_d: float | None = None,

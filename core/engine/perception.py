@@ -165,7 +165,7 @@ class Perception:
             return False   # re-acquired on some third wall: not a revert
         self._pre_turn = None
         self._corner, self._candidate, self._corner_run = None, None, None
-        self.follower.reset_integral()
+        self.follower.reset_integral(self.t)
         why = (f"corner not confirmed: {dcfg.reacquire_frames + 1} fixes agree with the previous "
                f"wall ({fix.x:.2f} m, {math.degrees(fix.psi):.1f} deg), not the new one turned "
                f"onto {fix.t - pre[0]:.1f} s ago: following it again")
@@ -182,7 +182,7 @@ class Perception:
         the run of sightings were the corner's: the new wall is no longer across the way)."""
         self._set_mode(CORNER, f"inner corner {math.degrees(abs(ln.angle)):.0f} deg, new wall "
                                f"{ln.x:.2f} m: turning onto it")
-        self.follower.reset_integral()
+        self.follower.reset_integral(self.t)
         self.detector.reset()
         self._corner, self._end_ahead, self._candidate, self._corner_run = None, None, None, None
         self._pre_turn = (float(fix.t), float(ln.angle))   # the wall turned from: _revert_turn

@@ -64,6 +64,9 @@ ENGINE_STATE = (
     "frame_id", "fixes_accepted", "fixes_rejected", "sonar_beams", "alerts", "_defaults",
     # the detector's last settings change (LOST WALL's reason names one made since the last fix)
     "_detector_change",
+    # after a surge FAILSAFE's cut, the distance whose closing alarms (core.engine.evasion);
+    # the link faults' spans of the last LINK_FAULT_WINDOW_S (core.engine.ladder)
+    "_cut_watch", "_link_faults",
 )
 
 #: the engine's parts with state of their own (``state()`` / ``restore()``), by attribute path
@@ -394,7 +397,9 @@ def snapshot(engine: Any) -> EngineState:
 
 #: state added since version 3's first recordings, by part: what a recording without it
 #: restores (a state of its time: a false corner's confirmation and revert, session 15)
-ADDED_SINCE = {"engine": {"_corner_run": None, "_pre_turn": None, "_detector_change": None},
+ADDED_SINCE = {"engine": {"_corner_run": None, "_pre_turn": None, "_detector_change": None,
+                          "_cut_watch": None, "_link_faults": ()},
+               "follower": {"integral_from": math.nan},
                "detector._gate": {"_gated": []},
                "fusion": {"_dvl_against_run": 0.0, "_dvl_against_t": 0.0,
                           "_dvl_against_rate": 0.0, "_dvl_ref_t": 0.0, "_dvl_ref_d": 0.0}}

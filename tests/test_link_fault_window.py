@@ -1,0 +1,121 @@
+"""A link fault's time is counted over a window, and its resume is no new start (safety review
+17, finding 4).
+
+Session 16 held neutral thrust through a link fault (the autopilot's heartbeat lost, the vehicle
+armed still) for up to 15 s *per fault*, on a clock that restarted with each fault, and resumed
+in SEARCHING with the fix since arming and the integrators cleared. A heartbeat that flapped
+(14 s lost, 0.5 s back, six times) never ended the arm; after a 14 s gap in 0.2 m/s into the
+wall the flight resumed in SEARCHING "no wall fix yet" for 8.7 s with the estimate 0.14-0.04 m
+from the wall (clearance 0.020 m). Now the faults add up over ``LINK_FAULT_WINDOW_S`` 60 s
+(over 15 s in it ends the arm, named), a warning as a fault begins, an alarm when a fix during
+it puts the wall inside the standoff, and the resume keeps the fix since arming and the
+integrators: the ladder's guards take it (TOO NEAR inside the standoff).
+
+The fault is the simulator's ``heartbeat_loss`` (sim.faults, sim.link.HeartbeatLossLink: the
+link reads as the hardware link does), so the flights go through ``sonarservo run``'s compiled
+stretches as well as tick by tick, scored on the true state.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from core.engine.config import LINK_FAULT_PREFIX
+from flights import FlightPairs, fly_scored
+from test_nav_failsafe import scenario_text
+from test_surge_failsafe_current import STUCK_IN_CURRENT
+
+
+def _gap(start_s: float, duration_s: float) -> str:
+    return f"""
+[[faults]]
+kind = "heartbeat_loss"
+start_s = {start_s!r}
+duration_s = {duration_s!r}
+"""
+
+
+#: six heartbeat losses of 14 s, 0.5 s of heartbeat between them, from 60 s
+FLAPPING = "".join(_gap(60.0 + k * 14.5, 14.0) for k in range(6))
+#: run 203's stuck surge thruster from 68 s in 0.1 m/s, a 4 s heartbeat loss at 60 s before it
+GAP_THEN_STUCK = (STUCK_IN_CURRENT.format(current=0.1, duration=170.0)
+                  .replace("start_s = 73.7997", "start_s = 68.0") + _gap(60.0, 4.0))
+FLIGHTS = {
+    "14 s gap, 0.2 m/s": (scenario_text(0.2, _gap(60.0, 14.0), 100.0), 100.0),
+    "flapping, 0.1 m/s": (scenario_text(0.1, FLAPPING, 150.0), 150.0),
+    "4 s gap then stuck, 0.1 m/s": (GAP_THEN_STUCK, 170.0),
+}
+
+
+def _flight(task: tuple) -> dict:
+    name, how = task
+    text, duration = FLIGHTS[name]
+    r = fly_scored(text, duration, how)
+    r.pop("engine")
+    return r
+
+
+@pytest.fixture(scope="module")
+def flights():
+    return FlightPairs(_flight)
+
+
+def _alerts(r: dict, level: str, start: str) -> list:
+    return [(t, txt) for t, lv, txt in r["alerts"] if lv == level and txt.startswith(start)]
+
+
+def test_a_14_s_gap_in_0_2_m_s_warns_alarms_the_near_fix_and_resumes_into_too_near(flights):
+    r = flights[("14 s gap, 0.2 m/s", "tick")]
+    (t_warn, warn), = _alerts(r, "warning", LINK_FAULT_PREFIX + "autopilot heartbeat lost")
+    assert 60.0 <= t_warn < 60.1 and "the operator's arm kept" in warn, warn
+    (t_alarm, alarm), = _alerts(r, "alarm", LINK_FAULT_PREFIX + "a fix at ")
+    assert 60.0 < t_alarm < 74.0 and "inside the standoff" in alarm, alarm
+    t, x = r["t"], r["x"]
+    assert x[np.searchsorted(t, t_alarm)] < 1.3
+    after = [(tm, m, why) for tm, m, why in r["modes"] if tm >= 74.0]
+    # the resume: the fix since arming kept, the wall acquired and TOO NEAR in its first tick
+    # (before: SEARCHING "armed, no wall fix yet" for 8.7 s at 0.14-0.04 m)
+    (t_back, mode, why), (t_off, off, _) = after[:2]
+    assert t_back < 74.1 and mode == "TOO NEAR" and "below the standoff" in why, after
+    assert off == "SERVOING" and t_off - t_back < 5.0
+    assert not [m for _, m, _ in after if m == "SEARCHING"]
+    assert r["contacts"] == 0 and r["closest_m"] > 0.05, r["closest_m"]
+    assert x[-1] > 1.5          # backed off the wall
+
+
+def test_a_flapping_heartbeat_ends_the_arm_named(flights):
+    r = flights[("flapping, 0.1 m/s", "tick")]
+    end = [(t, why) for t, m, why in r["modes"] if "must arm again" in why]
+    assert end, r["modes"]
+    t_end, why = end[0]
+    # 14 s of the first loss, 0.5 s back, then 1 s of the second: over 15 s in 60 s
+    assert 75.4 < t_end < 75.7, t_end
+    assert why.startswith(LINK_FAULT_PREFIX + "autopilot heartbeat lost")
+    assert "the link in fault 15.0 s of the last 60 s, for over 15 s: the operator must arm again" \
+        in why, why
+    t, tau = r["t"], r["tau"]
+    assert not tau[t > t_end].any()       # the arm ended: zero thrust from then on
+    assert len(_alerts(r, "warning", LINK_FAULT_PREFIX + "autopilot heartbeat lost")) == 2
+
+
+def test_a_heartbeat_gap_keeps_the_integrators_a_later_stuck_surge_is_held_off(flights):
+    """The 4 s gap (neutral thrust) no longer clears the distance integrator: the stuck
+    surge at 68 s finds the current it learnt (before: cut "pushed astern ... disarmed" at
+    3.05 m, then the current set it onto the wall, clearance 0.005 m)."""
+    r = flights[("4 s gap then stuck, 0.1 m/s", "tick")]
+    assert r["contacts"] == 0 and r["closest_m"] > 1.0, r["closest_m"]
+    assert not [why for _, m, why in r["modes"] if m == "FAILSAFE" and "surge" in why], r["modes"]
+    (t, why), = _alerts(r, "alarm", "surge not responding")
+    assert 68.0 < t < 72.0 and "N astern; the sea pushes it onto the wall (the distance " \
+        "integrator held" in why and why.endswith(": not disarmed"), why
+
+
+@pytest.mark.parametrize("name", list(FLIGHTS))
+def test_the_link_faults_in_compiled_stretches_are_the_per_tick_flights(flights, name):
+    tick, stretched = flights[(name, "tick")], flights[(name, "stretch")]
+    assert stretched["stretched"] > 0
+    assert stretched["modes"] == tick["modes"]
+    assert stretched["alerts"] == tick["alerts"]
+    assert stretched["contacts"] == tick["contacts"]
+    np.testing.assert_array_equal(stretched["x"], tick["x"])
+    np.testing.assert_array_equal(stretched["tau"], tick["tau"])
