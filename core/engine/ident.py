@@ -24,14 +24,20 @@ class Ident:
         """The wall's distance, m, when a fix captured at ``since`` or later, accepted or a
         strong one the gate rejected for contradicting the estimate (``ladder.contradicts``:
         the sonar sees a wall the estimate does not, as when the DVL misreads the script's
-        surge), or the estimate (:meth:`_ident_estimate_wall`), puts it nearer than
-        ``min_standoff_m`` + ``IDENT_CLEARANCE_M``; else None."""
+        surge), or the estimate (:meth:`_ident_estimate_wall`), valid, or dead-reckoned from a
+        fix captured before ``since`` (at the start: a wall lost, LOST WALL's; in the guard,
+        ``since`` IDENT's start: the wall known when it began, carried on the DVL), puts it
+        nearer than ``min_standoff_m`` + ``IDENT_CLEARANCE_M``; else None. An estimate begun
+        during IDENT on a fix of clutter (``sonarservo run ident``: a return at 1.7 m, the wall
+        37 m away, then dead-reckoned towards 1.5 m: stopped at 68 s on no wall) is not one:
+        the fixes themselves stop it if the wall is there."""
         near = math.inf
         fix = self.last_fix
         if (fix is not None and fix.t >= since and math.isfinite(fix.x)
                 and (fix.accepted or contradicts(self, fix))):
             near = fix.x
-        near = min(near, self._ident_estimate_wall(est))
+        if est is not None and (est.valid or self.t - self.fusion.fix_age(self.t) < since):
+            near = min(near, self._ident_estimate_wall(est))
         return near if near < self.config.min_standoff_m + IDENT_CLEARANCE_M else None
 
     @staticmethod
