@@ -329,7 +329,6 @@ def child(a: argparse.Namespace) -> int:
         pstats.Stats(pr).sort_stats("tottime").print_stats(a.top)
         pstats.Stats(pr).sort_stats("cumulative").print_stats(a.top)
         return 0
-    import core.recording.process as P
     trees = {"this tree": _ROOT}
     if a.compare_tree:
         trees["other"] = str(Path(a.compare_tree).resolve())

@@ -70,3 +70,44 @@ def test_a_disk_error_sending_the_childs_file_to_the_disk_stops_it_unfinished_an
     assert rec.failure is not None
     assert "Input/output error (EIO)" in rec.failure and "sending it to the disk" in rec.failure
     assert Path(str(path) + ".recording").exists()   # left unfinished, its marker kept
+
+
+def test_a_sync_asked_for_is_done_even_when_the_close_comes_before_the_thread_runs(tmp_path, monkeypatch):
+    """The sync thread held until the close has told it to stop (a loaded machine's turn on the
+    CPU): the sync the batches asked for is done all the same, so the disk error it meets is
+    still said at the close (before: the thread saw the stop first and the error went unsaid)."""
+    import threading
+
+    def failing(fd):
+        raise OSError(errno.EIO, "Input/output error")
+    monkeypatch.setattr(P, "SYNC_BYTES", 64 << 10)
+    monkeypatch.setattr(P.os, "fdatasync", failing)
+    go = threading.Event()
+    loop = P._ChildRecorder._sync_loop
+
+    def held(self):
+        go.wait()
+        loop(self)
+    monkeypatch.setattr(P._ChildRecorder, "_sync_loop", held)
+    rec = P._ChildRecorder(tmp_path / "late.mcap", lossless=True, flush_s=0.0)
+    due = rec._sync_due
+
+    class Told(threading.Event):   # the thread let go once the close has said stop
+        def set(self):
+            due.set()
+            if rec._sync_stop:
+                go.set()
+
+        def wait(self, timeout=None):
+            return due.wait(timeout)
+
+        def clear(self):
+            due.clear()
+
+        def is_set(self):
+            return due.is_set()
+    rec._sync_due = Told()
+    _write_batches(rec, _items(4, n=300))
+    assert rec._synced > 0 and not go.is_set()   # a sync asked for, the thread not yet run
+    rec.close()
+    assert rec.failure is not None and "sending it to the disk" in rec.failure

@@ -1343,15 +1343,20 @@ class _ChildRecorder(_McapRecorder):
 
     def _sync_loop(self) -> None:
         fd = self._fh.fileno()
+        done = 0   # the bytes written when the last fdatasync asked for began
         while True:
             self._sync_due.wait()
             self._sync_due.clear()
+            # one asked for (_after_batch) is done even when the close has come first: a disk
+            # error it meets is the close's to say, whatever this thread's turn on the CPU
+            if self._synced != done:
+                done = self._synced
+                try:
+                    os.fdatasync(fd)
+                except OSError as exc:   # kept for the close: the file cannot be finished
+                    self._sync_error = exc
+                    return
             if self._sync_stop:
-                return
-            try:
-                os.fdatasync(fd)
-            except OSError as exc:   # kept for the close: the file cannot be finished
-                self._sync_error = exc
                 return
 
     def _after_batch(self) -> None:
