@@ -296,21 +296,38 @@ def dvl_bias(bias_mps: float, over_s: float, at_s: float = 10.0, until_s: float 
     return change
 
 
-def test_the_sonar_contradicting_the_dead_reckoning_refuses_the_dvl():
+def _fix(t, x):
+    """An accepted fix at ``t`` s putting the wall ``x`` m away, facing it."""
+    return SimpleNamespace(t=t, x=x, psi=0.0, accepted=True)
+
+
+def _bounded_estimator() -> WallEstimator:
+    """An estimator with the reference vehicle's DVL bounds, the DVL still at 0 s and a fix
+    at 2.5 m then."""
     fu = WallEstimator()
     fu.set_vehicle_bounds(*vehicle_velocity_bounds(NominalModel.from_params()))
-
-    def fix(t, x):
-        return SimpleNamespace(t=t, x=x, psi=0.0, accepted=True)
-
-    def fly_to(t0, t1, u):
-        for k in range(int(round((t1 - t0) / 0.02))):
-            t = t0 + 0.02 * (k + 1)
-            fu.on_dvl(DvlSample(t, u, 0.0, 0.0, valid=True))
-            fu.propagate(t)
     fu.on_dvl(DvlSample(0.0, 0.0, 0.0, 0.0, valid=True))
     fu.propagate(0.0)
-    assert fu.on_fix(fix(0.0, 2.5), (1e-4, 1e-4))
+    assert fu.on_fix(_fix(0.0, 2.5), (1e-4, 1e-4))
+    return fu
+
+
+def _fly_to(fu, t0, t1, u, take=None):
+    """DVL samples of surge ``u`` m/s every 0.02 s from ``t0`` to ``t1`` (each taken, or not,
+    as ``take`` says: None, either), the estimate propagated to each."""
+    for k in range(int(round((t1 - t0) / 0.02))):
+        t = t0 + 0.02 * (k + 1)
+        got = fu.on_dvl(DvlSample(t, u, 0.0, 0.0, valid=True))
+        assert take is None or got is take
+        fu.propagate(t)
+
+
+def test_the_sonar_contradicting_the_dead_reckoning_refuses_the_dvl():
+    fu = _bounded_estimator()
+    fix = _fix
+
+    def fly_to(t0, t1, u):
+        _fly_to(fu, t0, t1, u)
     fly_to(0.0, 0.5, -0.5)           # the DVL: opening at 0.5 m/s; the sonar: not moving
     assert fu.on_fix(fix(0.5, 2.5), (1e-4, 1e-4))
     assert fu._dvl_against_run == 1.0 and fu._dvl_against_t == 0.0
@@ -426,25 +443,15 @@ def test_an_arm_ends_a_verdict_in_force_and_a_bias_that_stays_is_refused_again()
 
 
 def test_the_dvl_retest_counts_only_fixes_that_agree_in_a_row():
-    fu = WallEstimator()
-    fu.set_vehicle_bounds(*vehicle_velocity_bounds(NominalModel.from_params()))
-
-    def fix(t, x):
-        return SimpleNamespace(t=t, x=x, psi=0.0, accepted=True)
+    fu = _bounded_estimator()
+    fix = _fix
 
     def fly_to(t0, t1, u, take=None):
-        for k in range(int(round((t1 - t0) / 0.02))):
-            t = t0 + 0.02 * (k + 1)
-            got = fu.on_dvl(DvlSample(t, u, 0.0, 0.0, valid=True))
-            assert take is None or got is take
-            fu.propagate(t)
-    fu.on_dvl(DvlSample(0.0, 0.0, 0.0, 0.0, valid=True))
-    fu.propagate(0.0)
-    assert fu.on_fix(fix(0.0, 2.5), (1e-4, 1e-4))
-    fly_to(0.0, 0.5, -0.5)           # the DVL: opening at 0.5 m/s; the sonar: not moving
-    assert fu.on_fix(fix(0.5, 2.5), (1e-4, 1e-4))
-    fly_to(0.5, 1.0, -0.5)
-    assert fu.on_fix(fix(1.0, 2.5), (1e-4, 1e-4)) and fu.dvl_contradicted_t == 1.0
+        _fly_to(fu, t0, t1, u, take)
+    for t in (0.5, 1.0):   # the DVL: opening at 0.5 m/s; the sonar: not moving
+        fly_to(t - 0.5, t, -0.5)
+        assert fu.on_fix(fix(t, 2.5), (1e-4, 1e-4))
+    assert fu.dvl_contradicted_t == 1.0
     x, t = 2.5, 1.0
     # the first fix after the verdict only begins the re-test (its reference)
     fly_to(t, t + 0.5, -0.5, take=False); t += 0.5
