@@ -26,7 +26,8 @@ class Link(Protocol):
     simulator's): ``fault``, while ``armed`` is False but the vehicle is armed still (the
     autopilot's heartbeat lost: no news is no disarm; its flight mode switched), ``(reason,
     lasted_s)``, else None -- the engine holds neutral thrust through it, keeps its operator's
-    arm and resumes when it clears within ``LINK_FAULT_RESUME_S`` (core.engine.config); and
+    arm and resumes when it clears while the faults add up to ``LINK_FAULT_RESUME_S`` or less
+    within ``LINK_FAULT_WINDOW_S`` (core.engine.config); and
     ``armed_by_core``, True while the vehicle's arm is the one this core asked for (a later
     armed heartbeat is then not "another station's").
     """
