@@ -95,8 +95,14 @@ def _u(rng: np.random.Generator, lo: float, hi: float) -> float:
     return round(float(rng.uniform(lo, hi)), 4)
 
 
+#: the fault kinds a campaign draws: :data:`sim.faults.FAULT_KINDS` but ``heartbeat_loss``
+#: (session 17's, flown by tests/test_link_fault_window.py), so that a seed's runs are the
+#: ones it drew before it
+CAMPAIGN_FAULT_KINDS = tuple(k for k in FAULT_KINDS if k != "heartbeat_loss")
+
+
 def draw_fault(rng: np.random.Generator, duration_s: float) -> dict:
-    """One random ``[[faults]]`` table: kind uniform over :data:`sim.faults.FAULT_KINDS`,
+    """One random ``[[faults]]`` table: kind uniform over :data:`CAMPAIGN_FAULT_KINDS`,
     start uniform in [FAULT_MARGIN_S, duration - FAULT_MARGIN_S], and per kind:
 
     sonar_blackout 2-15 s; clutter_storm 5-20 s, 10-40 blobs; dvl_lock_loss, gyro_invalid,
@@ -105,7 +111,7 @@ def draw_fault(rng: np.random.Generator, duration_s: float) -> dict:
     (gain 0.3-1) or stuck, re-armed 2 s after; current_surge 5-20 s, 0-0.15 m/s any
     direction; console_disconnect 5-30 s; command_flood 5-20 s at 1-35 kHz from 1-8 clients.
     """
-    kinds = list(FAULT_KINDS)
+    kinds = CAMPAIGN_FAULT_KINDS
     kind = kinds[int(rng.integers(len(kinds)))]
     start = _u(rng, FAULT_MARGIN_S, max(FAULT_MARGIN_S, duration_s - FAULT_MARGIN_S))
     f: dict[str, Any] = {"kind": kind, "start_s": start}
