@@ -33,6 +33,8 @@ CASES = {
     "current_surge": fault("current_surge", 20.0, speed_mps=0.2, direction_deg=0.0),
     "console_disconnect": fault("console_disconnect", 10.0) + "\n[[schedule]]\nt_s = 35.0\nx_d = 3.0\n",
     "command_flood": fault("command_flood", 20.0, rate_hz=35000.0, clients=4),
+    # the autopilot's heartbeat lost 4 s (neutral thrust, the arm kept): the flight resumes
+    "heartbeat_loss": fault("heartbeat_loss", 4.0),
 }
 
 
