@@ -8,7 +8,7 @@ import tomllib
 
 import pytest
 
-from sim.experiments.campaign import (DISTRIBUTIONS, FAULT_MARGIN_S, MIN_CLEARANCE_M,
+from sim.experiments.campaign import (CAMPAIGN_FAULT_KINDS, DISTRIBUTIONS, FAULT_MARGIN_S, MIN_CLEARANCE_M,
                                       SONAR_LOSS_IN_CURRENT, judge, main, randomise, run_text)
 from sim.experiments.run import main as run_main
 from sim.faults import FAULT_KINDS
@@ -31,7 +31,7 @@ def test_draws_are_seeded_per_run_and_inside_their_distributions():
             assert FAULT_MARGIN_S <= f["start_s"] <= 120.0 - FAULT_MARGIN_S
             assert f["start_s"] + f["duration_s"] <= 120.0 - 10.0
         parse_scenario(run_text(PAPER_WAVES, "paper-waves", 1, i, 120.0), "r", "r")  # valid
-    assert kinds == set(FAULT_KINDS)
+    assert kinds == set(CAMPAIGN_FAULT_KINDS)   # (heartbeat_loss not drawn: the same runs as before it)
 
 
 def test_the_sonar_lost_in_a_current_towards_the_wall_is_drawn_last_and_leaves_the_other_draws_alone():

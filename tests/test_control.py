@@ -637,7 +637,11 @@ def test_warm_loads_the_compiled_law_and_leaves_the_integrators_alone():
         before = (bool(c.control_tick.overloads), bool(c.integral_action.overloads), f.state())
         f.warm()
         after = f.state()
-        same = all(np.array_equal(np.asarray(before[2][k]), np.asarray(after[k])) for k in after)
+        def eq(a, b):   # (a NaN the same NaN: integral_from, not known until it learns)
+            a, b = np.asarray(a), np.asarray(b)
+            nan = a.dtype.kind == "f" and b.dtype.kind == "f"
+            return bool(np.array_equal(a, b, equal_nan=nan))
+        same = all(eq(before[2][k], after[k]) for k in after)
         print(json.dumps([before[0], before[1], bool(c.integral_action.overloads), same,
                           after["_I"]]))
     """

@@ -162,17 +162,20 @@ def test_a_false_corner_forced_is_reverted_by_the_real_walls_fixes():
     the innovation gate against the phantom (NIS in the thousands), agree with each other:
     after ``reacquire_frames`` + 1 of them the detector takes the wall again, at the angle
     of the wall turned from, and the engine reverts with a reason the operator can read;
-    it follows the real wall to the end, no contact, the closest approach well off it."""
+    it follows the real wall to the end, no contact, the closest approach well off it.
+    (Until session 17 the estimate dead-reckoned onto the phantom put it in TOO NEAR 0.24 s
+    after the turn, 1.04 m with 2 sigma 0.04 m, and the revert was that mode's warning; since
+    WALL END's hold works against the along-wall error before the turn, the estimate stays
+    beyond the standoff and the revert is CORNER's own mode change. The real wall's refused
+    fixes never make the sonar refuse the DVL: review 17's finding 5.)"""
     r = fly((30.0, 30.5, 31.0), duration_s=90.0)
     modes = [m for _, m, _ in r["modes"]]
     assert "CORNER" in modes, r["modes"]
-    # the phantom at 1.05 m put it in TOO NEAR at once: the revert is that mode's warning
-    # (in CORNER it is the mode change SERVOING), and TOO NEAR ends on the real wall
-    back = [a for a in r["engine"].alerts if a["text"].startswith("corner not confirmed")]
-    assert len(back) == 1 and back[0]["level"] == "warning", r["modes"]
-    assert 31.0 < back[0]["t"] < 34.0                # 4 fixes at 2 Hz after the turn
-    assert "4 fixes agree with the previous wall" in back[0]["text"]
-    assert r["modes"][-1][2].startswith("backed off to"), r["modes"]
+    back = [(t, m, why) for t, m, why in r["modes"] if why.startswith("corner not confirmed")]
+    assert len(back) == 1 and back[0][1] == "SERVOING", r["modes"]
+    assert 31.0 < back[0][0] < 34.0                # 4 fixes at 2 Hz after the turn
+    assert "4 fixes agree with the previous wall" in back[0][2]
+    assert not [a for a in r["engine"].alerts if "contradicts the DVL" in a["text"]]
     assert modes[-1] == "SERVOING" and "LOST WALL" not in modes and "FAILSAFE" not in modes
     assert r["engine"].corners_turned == 0
     assert r["contacts"] == 0 and r["closest_m"] > 1.5, r["closest_m"]

@@ -150,13 +150,15 @@ def test_a_quiet_run_is_calm_on_most_ticks_and_walks_on_its_events():
 def test_a_stuck_surge_thruster_is_evaded_at_the_same_tick_as_by_the_walk():
     """The surge thruster stuck full ahead on the approach (tests/test_actuator_fault.py's):
     the monitor's fault comes in a calm tick (its tick look), the walk that follows takes
-    the evasion at that tick, then FAILSAFE once clear, as the engine walking every tick."""
+    the evasion at that tick, as the engine walking every tick; the evasion holds clear (the
+    distance integrator had not learnt the sea 0.5 s after the arm: nothing says the sea is
+    calm, so no cut: session 17's ``sea_calm``) and SERVOING again once the fault is over."""
     faults = [{"kind": "thruster", "axis": "X", "mode": "stuck", "start_s": 0.5,
                "duration_s": 20.0}]
     sc, seed = _scenario("paper-calm", (0.1, 90.0), faults, 1)
     calm = _fly_both(sc, seed, 25.0, {})
     modes = [e[3] for e in calm["events"] if e[0] == "mode"]
-    assert "TOO NEAR" in modes and "FAILSAFE" in modes, modes
+    assert "TOO NEAR" in modes and "FAILSAFE" not in modes and modes[-1] == "SERVOING", modes
 
 
 def test_the_lost_wall_clock_alarm_and_failsafe_come_at_the_walks_ticks():

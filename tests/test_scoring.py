@@ -47,9 +47,11 @@ def test_wall_end_hold_is_scored_against_the_speed_in_force_not_the_ydot_d_it_st
     def rms_against(col: str) -> float:
         a = _moving_average(S[:, COL["ydot_true"]] - S[:, COL[col]], nav)[ta >= s["settle_s"]]
         return float(np.sqrt(np.mean(a ** 2)))
-    # the run's figure is the error against the speed in force, far below that against ydot_d
+    # the run's figure is the error against the speed in force, below that against ydot_d
+    # (since session 17's hold against a current, the speed in force moves at each fix,
+    # k_x e plus the integral of e: 0.073 against 0.130 m/s here; before, 0.4 x)
     assert s["eydot_rms_mps"] == pytest.approx(rms_against("ydot_d_in_force"), rel=1e-9)
-    assert rms_against("ydot_d") > 0.07 and s["eydot_rms_mps"] < 0.4 * rms_against("ydot_d")
+    assert rms_against("ydot_d") > 0.07 and s["eydot_rms_mps"] < 0.7 * rms_against("ydot_d")
     # servoing before the end: the speed in force is ydot_d
     servo = (modes == "SERVOING") & (t >= s["settle_s"])
     assert servo.sum() > 500 and np.all(S[servo, COL["ydot_d_in_force"]] == 0.15)

@@ -69,7 +69,8 @@ def test_a_surge_fault_reported_in_a_steady_tick_gives_the_bits_of_the_look_in_t
         monkeypatch):
     """The surge thruster stuck full ahead from 0.5 s (the monitor's fault comes in a quiet
     tick: the steady call runs no law, the ladder walks on the news into TOO NEAR's evasion,
-    then FAILSAFE): every tick's thrust, errors, integrators, monitor and journal equal to
+    held clear: 0.5 s after the arm nothing says the sea is calm, so no cut, session 17's
+    ``sea_calm``): every tick's thrust, errors, integrators, monitor and journal equal to
     the bit those of the engine running the look in its ladder."""
     faults = [{"kind": "thruster", "axis": "X", "mode": "stuck", "start_s": 0.5,
                "duration_s": 20.0}]
@@ -80,7 +81,7 @@ def test_a_surge_fault_reported_in_a_steady_tick_gives_the_bits_of_the_look_in_t
     assert len(codes) == n_steady   # (the reference never makes the steady call)
     assert n_steady > 100 and any(c != 0 for c in codes), (n_steady, set(codes))
     modes = [r[1] for r in steady]
-    assert "TOO NEAR" in modes and "FAILSAFE" in modes
+    assert "TOO NEAR" in modes and "FAILSAFE" not in modes
     assert len(steady) == len(ladder)
     for a, b in zip(steady, ladder):
         assert a == b
