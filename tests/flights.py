@@ -51,6 +51,22 @@ class Polled:
         return p
 
 
+def quiet_step(eng, polled: Polled, rows: np.ndarray) -> tuple[np.ndarray, Any]:
+    """One tick through the engine's compiled quiet tick where it may run: the samples polled
+    here, a sonar detection among them the Python tick (handed over through ``polled``), else
+    ``Engine.quiet_tick`` on their rows. Returns the rows (a new array when they outgrew it)
+    and the mode of a tick the quiet tick flew (None: the Python tick flew it)."""
+    from core.sample_rows import rows_of_samples
+    samples = polled._link.poll()
+    got = rows_of_samples(samples, rows)
+    if got is None:   # a sonar detection: the Python tick
+        polled.__dict__["pending"] = samples
+        eng.tick()
+        return rows, None
+    mode = eng.mode
+    return got[0], (mode if eng.quiet_tick(got[0], got[1]) else None)
+
+
 def untimed(v: Any) -> Any:
     """An encoded state without its timing figures (a fix's ``compute_ms``), nested dicts and
     lists walked."""

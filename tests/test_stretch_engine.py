@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 import core.engine.stretch as stretch
-from flights import Polled, untimed as _untimed
+from flights import Polled, quiet_step, untimed as _untimed
 from core.engine import Engine
 from core.engine.state import snapshot
 from core.fusion import _HEAD, _N
@@ -48,17 +48,10 @@ def fly(name, seconds: float, quiet: bool, faults=(), seed: int = 3, at=None,
             at[k](eng)
         link.advance(period)
         if quiet:
-            samples = link.poll()
-            got = rows_of_samples(samples, rows)
-            if got is None:   # a sonar detection: the Python tick
-                polled.__dict__["pending"] = samples
-                eng.tick()
-            else:
-                rows = got[0]
-                mode = eng.mode
-                if eng.quiet_tick(rows, got[1]):
-                    n_quiet += 1
-                    quiet_modes[mode] += 1
+            rows, mode = quiet_step(eng, polled, rows)
+            if mode is not None:
+                n_quiet += 1
+                quiet_modes[mode] += 1
         else:
             eng.tick()
         records.append((eng.t, eng.tau.tolist(), eng.mode, eng.mode_reason, repr(eng.estimate),

@@ -16,12 +16,11 @@ import math
 import numpy as np
 import pytest
 
-from flights import Polled
+from flights import Polled, quiet_step
 from core.engine import Engine
 from core.engine.perception import WALL_END_HOLD_I_MAX_MPS
 from core.engine.config import WALL_END_HOLD_INSIDE_M
 from core.modes import LOST_WALL, WALL_END
-from core.sample_rows import rows_of_samples
 from sim.scenario import PAPER_WAVES, build, parse_scenario
 from sim.truth import sonar_xy, true_wall_state
 
@@ -78,16 +77,8 @@ def fly(current: float, quiet: bool, seed: int = 3):
     for _ in range(int(round(SECONDS / cfg.period_s))):
         link.advance(cfg.period_s)
         if quiet:
-            samples = link.poll()
-            got = rows_of_samples(samples, rows)
-            if got is None:   # a sonar detection: the Python tick
-                polled.__dict__["pending"] = samples
-                eng.tick()
-            else:
-                rows = got[0]
-                mode = eng.mode
-                if eng.quiet_tick(rows, got[1]) and mode == WALL_END:
-                    eng.quiet_in_wall_end += 1
+            rows, mode = quiet_step(eng, polled, rows)
+            eng.quiet_in_wall_end += mode == WALL_END
         else:
             eng.tick()
         records.append((eng.t, eng.mode, eng.mode_reason, eng.tau.tolist(), eng.ydot_d_in_force))
