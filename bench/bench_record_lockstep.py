@@ -61,6 +61,10 @@ if "--root" in sys.argv:   # another tree's core and sim (--compare-tree's runs)
 sys.path.insert(0, _ROOT)
 
 import core.recording.process as P  # noqa: E402
+try:   # where the child's start lives (FORK): its own module since session 18, else the recorder's
+    import core.recording.fork as _F  # noqa: E402
+except ImportError:
+    _F = P
 from sim.experiments.run import run_scenario  # noqa: E402
 from sim.scenario import load_scenario  # noqa: E402
 
@@ -93,8 +97,8 @@ while fin.read(1 << 20):
 def _idle_child():
     """The recorder's child replaced by :data:`IDLE_CHILD` (``--idle-child``). Returns the undo."""
     popen = subprocess.Popen
-    fork = getattr(P, "FORK", False)
-    P.FORK = False   # (the child started, not forked: its code replaced here)
+    fork = getattr(_F, "FORK", False)
+    _F.FORK = False   # (the child started, not forked: its code replaced here)
 
     def spawn(argv, *a, **kw):
         if len(argv) == 5 and argv[3] == P._BOOT.format(core=os.path.join(_ROOT, "core")):
@@ -104,7 +108,7 @@ def _idle_child():
 
     def undo():
         subprocess.Popen = popen
-        P.FORK = fork
+        _F.FORK = fork
     return undo
 
 
@@ -203,8 +207,11 @@ class Hook(importlib.abc.MetaPathFinder):
         return spec
 sys.meta_path.insert(0, Hook())
 if os.environ.get("BENCH_SPAWN"):   # --spawn's runs: the recorder's child started, not forked
-    import core.recording.process
-    core.recording.process.FORK = False
+    try:
+        import core.recording.fork as home
+    except ImportError:   # (a tree from before session 18: the recorder's own module)
+        import core.recording.process as home
+    home.FORK = False
 from sonarservo.cli import main
 sys.argv[0] = "sonarservo"
 raise SystemExit(main())

@@ -115,9 +115,11 @@ def main(argv: list[str] | None = None) -> int:
     module, func, _ = SUBCOMMANDS[name]
     if name == "run":   # an IDENT run is scored with the identification fit, a tool (sim may not import tools)
         if any(a == "--record" or a.startswith("--record=") for a in argv):
-            # the recorder's child started first: its imports beside this process' own and the
-            # run's set-up (core.recording.process.prestart), ready by the first tick
-            from core.recording.process import prestart
+            # the recorder's child started first, forked before this process imports numpy,
+            # the engine or the simulator (core.recording.fork.prestart): the writer's modules
+            # are its imports alone, beside this process' own and the run's set-up, and the
+            # pages the two share are few (each the parent writes after the fork is copied)
+            from core.recording.fork import prestart
             prestart()
         import sim.experiments.run
         sim.experiments.run.IDENT_FIT = LazyModule("tools.identify")

@@ -8,6 +8,7 @@ import os
 import time
 from pathlib import Path
 
+from core.recording import child as C
 from core.recording import process as P
 from core.recording.reader import read_recording
 from test_recording_child_batch import _items
@@ -44,7 +45,7 @@ def _sync_taken(rec) -> None:
 def test_the_childs_file_sent_to_the_disk_as_it_goes_is_finished_with_every_message(tmp_path, monkeypatch):
     synced = []
     real = os.fdatasync
-    monkeypatch.setattr(P, "SYNC_BYTES", 64 << 10)
+    monkeypatch.setattr(C, "SYNC_BYTES", 64 << 10)
     monkeypatch.setattr(P.os, "fdatasync", lambda fd: (synced.append(fd), real(fd))[1])
     rec = P._ChildRecorder(tmp_path / "synced.mcap", lossless=True, flush_s=0.0)
     n = _write_batches(rec, _items(3, n=600), after=_sync_taken)
@@ -61,7 +62,7 @@ def test_the_childs_file_sent_to_the_disk_as_it_goes_is_finished_with_every_mess
 def test_a_disk_error_sending_the_childs_file_to_the_disk_stops_it_unfinished_and_says_so(tmp_path, monkeypatch):
     def failing(fd):   # a disk that fails (a stand-in: none here does)
         raise OSError(errno.EIO, "Input/output error")
-    monkeypatch.setattr(P, "SYNC_BYTES", 64 << 10)
+    monkeypatch.setattr(C, "SYNC_BYTES", 64 << 10)
     monkeypatch.setattr(P.os, "fdatasync", failing)
     path = tmp_path / "eio.mcap"
     rec = P._ChildRecorder(path, lossless=True, flush_s=0.0)
@@ -80,7 +81,7 @@ def test_a_sync_asked_for_is_done_even_when_the_close_comes_before_the_thread_ru
 
     def failing(fd):
         raise OSError(errno.EIO, "Input/output error")
-    monkeypatch.setattr(P, "SYNC_BYTES", 64 << 10)
+    monkeypatch.setattr(C, "SYNC_BYTES", 64 << 10)
     monkeypatch.setattr(P.os, "fdatasync", failing)
     go = threading.Event()
     loop = P._ChildRecorder._sync_loop

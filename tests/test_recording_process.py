@@ -251,7 +251,7 @@ def test_a_child_started_ahead_is_taken_by_the_recorder_and_one_never_taken_ends
 
 def test_a_forked_child_holds_none_of_its_parents_files_and_writes_what_a_started_one_writes(
         tmp_path, monkeypatch):
-    """The recorder's child forked from this process (Linux: ``process.FORK``) keeps none of
+    """The recorder's child forked from this process (Linux: ``fork.FORK``) keeps none of
     the fds it inherited but its pipes and socket (a pipe of this process' whose write end is
     closed here reads its end though the child lives) and writes the file a started child
     (``python -S -c _BOOT``, ``FORK`` False) writes, message for message but for the wall clock."""
@@ -263,7 +263,8 @@ def test_a_forked_child_holds_none_of_its_parents_files_and_writes_what_a_starte
         pytest.skip("the child is forked on Linux only")
     # (the fork itself: whether a thread left by another test would make it start the child
     # instead is test_the_child_is_started_not_forked_while_another_thread_runs's)
-    monkeypatch.setattr(process, "_may_fork", lambda: process.FORK)
+    from core.recording import fork
+    monkeypatch.setattr(fork, "_may_fork", lambda: fork.FORK)
     r, w = os.pipe()
     try:
         forked = ProcessRecorder(tmp_path / "forked.mcap")
@@ -277,7 +278,7 @@ def test_a_forked_child_holds_none_of_its_parents_files_and_writes_what_a_starte
             os.close(w)
     _record(forked, 1.0)
     assert forked._proc.returncode == 0 and forked.child_cpu_s > 0.0
-    monkeypatch.setattr(process, "FORK", False)
+    monkeypatch.setattr(fork, "FORK", False)
     started = ProcessRecorder(tmp_path / "started.mcap")
     assert not isinstance(started._proc, process._Forked)
     _record(started, 1.0)
@@ -422,7 +423,7 @@ def test_the_loops_pickler_gives_the_child_what_pickle_gives_it(tmp_path):
             super()._put(item)
     _record(Keep(tmp_path / "kept.mcap"), 1.0)
     kinds = {it[0] for it in items}
-    assert {"poll", "rec", "config", "health"} <= kinds
+    assert {"poll", "rec", "config_start", "health"} <= kinds   # (the start's config: its version the child's)
     samples = {type(s) for it in items if it[0] == "poll" for s in it[3]}
     assert {M.GyroSample, P._PixelsInRing} <= samples
     for it in items:

@@ -24,9 +24,17 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from core.recording.base import EngineRecorder
-
 __all__ = ["EngineRecorder", "check_record_path", "open_recorder"]
+
+
+def __getattr__(name: str) -> Any:
+    """``EngineRecorder``, imported at its first use (:mod:`core.recording.base` imports numpy
+    and the messages: ``sonarservo run --record`` forks its recorder's child from
+    :mod:`core.recording.fork` before this process has imported either)."""
+    if name == "EngineRecorder":
+        from core.recording.base import EngineRecorder
+        return EngineRecorder
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def open_recorder(path: str | Path, lossless: bool = False, frame_every: Any = None,

@@ -1,14 +1,18 @@
 """What the engine records to: :class:`EngineRecorder`, the one interface of a recorder
-(re-exported as ``core.recording.EngineRecorder``), and :class:`FrameSelection`, which of a
-poll's sonar frames a recorder keeps."""
+(re-exported as ``core.recording.EngineRecorder``), :class:`FrameSelection`, which of a
+poll's sonar frames a recorder keeps, and :class:`TapLink`, the link tap (every recorder's:
+here, not in the writer, so that the lockstep recorder's loop side imports none of the
+writer's modules)."""
 from __future__ import annotations
 
 import math
 import operator
+from dataclasses import fields, is_dataclass
 from typing import Any, Callable
 
 import numpy as np
 
+from core.jsonable import jsonable
 from core.messages import SonarFrame
 
 #: the devices of the tick record's ``samples`` (its counts of each tick's samples), in order
@@ -167,3 +171,118 @@ class FrameSelection:
                     continue
             keep.append(s)
         return tuple(keep), dropped, skipped
+
+
+def frame_count(samples: Any) -> int:
+    """How many sonar frames a poll's samples hold."""
+    return list(map(type, samples)).count(SonarFrame)
+
+
+def frames_in(item: tuple) -> int:
+    """How many sonar frames a queued item holds (a poll's; any other none)."""
+    return frame_count(item[3]) if item[0] == "poll" else 0
+
+
+class TapLink:
+    """A link whose polls and health the recorder keeps; everything else is the link's own."""
+
+    def __init__(self, link: Any, recorder: Any) -> None:
+        self._link = link
+        self._rec = recorder
+        self._t = 0.0
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._link, name)
+
+    @property
+    def armed(self) -> bool:
+        return self._link.armed
+
+    def now(self) -> float:
+        """The link's time; called as a tick begins, so it also notes when (for the writer:
+        ``tick_began``)."""
+        self._rec.tick_began()
+        self._t = self._link.now()
+        return self._t
+
+    def _time(self) -> float:
+        """The time a poll's and a health row's records take: the tick's, noted by :meth:`now`."""
+        return self._t
+
+    def poll(self) -> list:
+        samples = self._link.poll()
+        self._rec.inputs(self._t, samples, self._link.armed)
+        return samples
+
+    def health(self) -> dict:
+        h = self._link.health()
+        self._rec.health(self._time(), h)
+        out = dict(h)
+        row = self._rec.link_health()
+        out[row.name] = row  # "recorder" (or "foxglove": the live view taps the link too)
+        return out
+
+
+# ------------------------------------------------- the configuration and state records
+
+def _plain(obj: Any) -> Any:
+    if is_dataclass(obj) and not isinstance(obj, type):
+        return {f.name: _plain(getattr(obj, f.name)) for f in fields(obj)}
+    return jsonable(obj)
+
+
+def config_to_json(cfg: Any) -> dict:
+    """An :class:`core.engine.EngineConfig` as JSON: every field as it is (psi_d in rad), the
+    nominal model as its parameters (None = the reference figures)."""
+    out = {}
+    for f in fields(cfg):
+        v = getattr(cfg, f.name)
+        if f.name == "model":
+            out["model"] = None if v is None else jsonable(v.params)
+        else:
+            out[f.name] = _plain(v)
+    return out
+
+
+def start_config(engine: Any, source: dict | None, anchor: tuple[int, float], lossless: bool) -> dict:
+    """The ``/sonarservo/config`` message at the start but its last field, the software's
+    version (``core.recording.writer.start_config`` adds it; the lockstep recorder's child
+    does, :mod:`core.recording.child`: the loop's process does not import the writer): the
+    engine's whole configuration, ``source`` (scenario or link file, seed), the clock
+    (``anchor``: wall ns at core time t)."""
+    wall_ns, t0 = anchor
+    return {"reason": "start", "t": float(engine.t),
+            "clock": {"log_time": ("ns since the epoch = wall_ns + (core time - t) * 1e9" if lossless
+                                   else "ns since the epoch when the loop handed the message over"),
+                      "wall_ns": wall_ns, "t": t0},
+            "engine": config_to_json(engine.config),
+            "params": engine._params_dict(), "source": jsonable(source or {})}
+
+
+def start_state(engine: Any) -> dict | None:
+    """The ``/sonarservo/state`` message at the start: the engine's whole state
+    (:func:`core.engine.state.snapshot`), taken now, in the loop thread. None for an engine
+    without one (a test's stand-in); a state that cannot be taken is said in an alert and the
+    recording goes on without it (its replay then starts from the configuration)."""
+    from core.engine.state import COMPONENTS, snapshot
+    if not all(hasattr(engine, p.split(".")[0]) for p in COMPONENTS):
+        return None
+    try:
+        return snapshot(engine).as_json()
+    except Exception as exc:  # noqa: BLE001 - the recording itself must not fail on it
+        alert = getattr(engine, "_alert", None)
+        if alert is not None:
+            alert("warning", f"recording: the engine's state at the start not recorded "
+                             f"({type(exc).__name__}: {exc}): its replay starts from the configuration")
+        return None
+
+
+def config_change(kind: str, t: float, payload: dict | None, engine: Any) -> dict | None:
+    """The configuration in force after an applied command that changes it (set, revert,
+    save_defaults), as ``/sonarservo/config`` records it; None for any other record."""
+    if kind != "command" or engine is None or not payload:
+        return None
+    ack = payload.get("ack") or {}
+    if ack.get("ok") and ack.get("op") in ("set", "revert", "save_defaults"):
+        return {"reason": f"command {ack.get('op')}", "t": float(t), "params": engine._params_dict()}
+    return None

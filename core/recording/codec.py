@@ -15,13 +15,13 @@ import binascii
 import math
 import operator
 import zlib
-from dataclasses import dataclass, fields, is_dataclass
+from dataclasses import dataclass, fields
 from typing import Any
 
 import numpy as np
 
 from core import messages as M
-from core.jsonable import jsonable
+from core.recording.base import config_to_json  # noqa: F401 (its home: base, which the loop's side imports)
 from core.recording.build import ENCODE as _encode, template, value_text as _value_text
 
 _isfinite, _float_repr = math.isfinite, float.__repr__
@@ -421,25 +421,6 @@ def _bearings(values: Any) -> np.ndarray:
 
 
 # ---------------------------------------------------------------------------- configuration
-def _plain(obj: Any) -> Any:
-    if is_dataclass(obj) and not isinstance(obj, type):
-        return {f.name: _plain(getattr(obj, f.name)) for f in fields(obj)}
-    return jsonable(obj)
-
-
-def config_to_json(cfg: Any) -> dict:
-    """An :class:`core.engine.EngineConfig` as JSON: every field as it is (psi_d in rad), the
-    nominal model as its parameters (None = the reference figures)."""
-    out = {}
-    for f in fields(cfg):
-        v = getattr(cfg, f.name)
-        if f.name == "model":
-            out["model"] = None if v is None else jsonable(v.params)
-        else:
-            out[f.name] = _plain(v)
-    return out
-
-
 def config_from_json(d: dict) -> Any:
     """The :class:`core.engine.EngineConfig` of :func:`config_to_json` output (validated)."""
     from core.control import Gains, NominalModel, Setpoint

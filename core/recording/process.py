@@ -5,9 +5,9 @@ writer thread of :class:`core.recording.writer.McapRecorder` takes every microse
 (building the JSON messages, the mcap writer: Python holding the GIL) from the loop: a
 recorded run took twice as long. :class:`ProcessRecorder` keeps the loop's side of the
 recorder (the :class:`core.recording.EngineRecorder` interface, the link tap, every Nth frame,
-the configuration records) and hands the items to a child process (:func:`_child_main`,
-forked from the loop's process on Linux, else started by ``python -S -c`` of ``_BOOT``:
-:class:`_Child`; by :func:`prestart` ahead of the run's set-up where
+the configuration records) and hands the items to a child process (:mod:`core.recording.child`,
+forked from the loop's process on Linux, else started by ``python -S -c``:
+:mod:`core.recording.fork`; by :func:`prestart` ahead of the run's set-up where
 the caller asks, ``sonarservo run --record`` first thing, so that its imports are done by the
 first tick) in which an ordinary lossless :class:`McapRecorder` writes them: the same items in
 the same order, so the file is the one the thread would write
@@ -67,7 +67,6 @@ import os
 import pickle
 import select
 import struct
-import sys
 import threading
 import time
 from pathlib import Path
@@ -76,20 +75,16 @@ from typing import Any
 import numpy as np
 
 from core import messages as M
-from core.recording.base import (ESTIMATE_FIELDS, EngineRecorder, FrameSelection, fix_numbers,
-                                 fix_record, fix_record_of)
-from core.recording.writer import TapLink, frame_count, frames_in
-from core.recording import schemas as S
-from core.recording import cdr
+from core.recording.base import (ESTIMATE_FIELDS, EngineRecorder, FrameSelection, TapLink,
+                                 fix_numbers, fix_record, frame_count)
+# the child's start (forked or started: core.recording.fork), here as before; the writer's
+# modules are the child's alone (core.recording.child): this, the loop's side, imports none
+from core.recording.fork import (_BOOT, FORK, _Child, _Forked, _STARTED, _child_path,  # noqa: F401
+                                 _may_fork, _take_child, prestart)
 
 _LEN = struct.Struct("<Q")
 _perf_counter = time.perf_counter
 _ndarray, _contiguous = np.ndarray, np.ascontiguousarray
-#: the child reports its counters at least this often, s
-STATUS_S = 0.25
-#: the child has the disk take its file's pages (``os.fdatasync``, in a thread) each time this
-#: many more bytes are written, so that little is left for the close's ``fsync``
-SYNC_BYTES = 4 << 20
 #: the loop writes its ticks' and polls' numbers into the ring this many ticks at a time (one
 #: tick's at its end cost the loop 4-5x what it costs in a loop of them: the code and the
 #: values cold, among the tick's own) and then tells the child how far it wrote; counted as
@@ -412,18 +407,6 @@ def _built(record: dict | bytes) -> dict | bytes:
     return record
 
 
-def _child_path(root: str) -> str:
-    """The recorder's child's ``PYTHONPATH``: the source tree ``root`` first (its ``core``), then
-    every directory (or zip) on this process' ``sys.path`` (``PYTHONPATH``'s, the site-packages and what
-    their .pth files added): the child runs without ``site`` (``python -S``) and imports from the
-    same places as this process."""
-    dirs = [root]
-    for d in sys.path:
-        if d and d not in dirs and os.path.exists(d):
-            dirs.append(d)
-    return os.pathsep.join(dirs)
-
-
 def _probe(path: str) -> None:
     """ValueError with the writer's own reason if the file ``path`` cannot be written (the
     child opens it for good; a file that did not exist is not left behind)."""
@@ -437,193 +420,6 @@ def _probe(path: str) -> None:
         os.unlink(path)
 
 
-#: the child's first code (``python -S -c``): ``core`` a bare package of its folder (its
-#: ``__init__``, the numba caches' guard, hashes the tree's sources: ~10-20 ms the child, which
-#: runs no compiled code, does not need), then :func:`_child_main`
-_BOOT = ("import sys; core = type(sys)('core'); core.__path__ = [{core!r}]; sys.modules['core'] = core; "
-         "from core.recording.process import _child_main; _child_main()")
-
-
-#: the recorder's child forked from this process (Linux; :meth:`_Child._fork`) rather than a
-#: fresh interpreter started: it has every module this one imported, so its start-up is the
-#: fork's (some ms) instead of its own imports (~0.25 s of CPU, numpy and our modules compiled
-#: under ``PYTHONDONTWRITEBYTECODE``: a tenth of a 120 s run's writing again). False: always
-#: started (``python -S -c _BOOT``), as on other systems, or where the fork fails
-FORK = sys.platform.startswith("linux")
-
-
-def _may_fork() -> bool:
-    """Whether the child may be forked now: :data:`FORK`, and no Python thread but the caller
-    alive (``threading.active_count() == 1``). A thread of this process' (the console's, the
-    live core's server and devices') may hold a lock at the fork (an output buffer's, a
-    handler's) that the child's copy would then wait on for ever: with one, the child is
-    started instead. Native pools without Python (OpenBLAS's) are fork-safe (their own
-    ``pthread_atfork`` handlers)."""
-    import threading
-    return FORK and threading.active_count() == 1
-
-
-class _Forked:
-    """The :class:`subprocess.Popen` interface (what the recorder and its tests use of it: the
-    ``pid``, the pipes ``stdin`` and ``stdout``, ``poll``, ``wait``, ``kill``, ``returncode``)
-    of a child :meth:`_Child._fork` forked."""
-
-    def __init__(self, pid: int, stdin: int, stdout: int) -> None:
-        self.pid, self.returncode = pid, None
-        self.stdin = open(stdin, "wb", buffering=0)
-        self.stdout = open(stdout, "rb")
-
-    def poll(self) -> int | None:
-        if self.returncode is None:
-            try:
-                pid, status = os.waitpid(self.pid, os.WNOHANG)
-            except ChildProcessError:   # (reaped already: os.wait4 in ProcessRecorder.close)
-                return self.returncode
-            if pid:
-                self.returncode = os.waitstatus_to_exitcode(status)
-        return self.returncode
-
-    def wait(self, timeout: float | None = None) -> int:
-        import subprocess
-        end = None if timeout is None else time.monotonic() + timeout
-        while self.poll() is None:
-            if end is not None and time.monotonic() >= end:
-                raise subprocess.TimeoutExpired(f"the recorder's child {self.pid}", timeout)
-            time.sleep(0.005)
-        return self.returncode
-
-    def kill(self) -> None:
-        import signal
-        if self.poll() is None:
-            try:
-                os.kill(self.pid, signal.SIGKILL)
-            except ProcessLookupError:
-                pass
-
-
-class _Child:
-    """The recorder's child process started, not yet told its file: forked from this process
-    (:data:`FORK`, :meth:`_fork`), else ``python -S -c _BOOT FD`` (:func:`_child_main`, its
-    imports under way); the file's lock and the ring, made once the recording is opened, reach
-    it later through its socket (``socket.send_fds``), its arguments through its pipe. Started
-    by :func:`prestart` ahead of a run's set-up, or by :class:`ProcessRecorder` itself."""
-
-    def __init__(self) -> None:
-        import socket
-        mine, theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_STREAM)
-        try:
-            self.proc = self._fork(theirs) if _may_fork() else None
-            if self.proc is None:
-                self.proc = self._spawn(theirs)
-        except BaseException:
-            mine.close()
-            raise
-        finally:
-            theirs.close()
-        self.sock = mine
-
-    @staticmethod
-    def _spawn(theirs: Any) -> Any:
-        """``python -S -c _BOOT FD`` (``FD`` the socket ``theirs``)."""
-        import subprocess
-        root = str(Path(__file__).resolve().parents[2])
-        env = dict(os.environ)
-        env["PYTHONPATH"] = _child_path(root)
-        # without ``site`` (-S: its .pth files, the editable install's finder, ~25 ms of the
-        # child's CPU), the directories it would add, this process' own, on its path instead
-        return subprocess.Popen(
-            [sys.executable, "-S", "-c", _BOOT.format(core=os.path.join(root, "core")), str(theirs.fileno())],
-            stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env, cwd=root, pass_fds=(theirs.fileno(),))
-
-    @staticmethod
-    def _fork(theirs: Any) -> _Forked | None:
-        """The child forked (:func:`_forked_child`), or None where the system refuses (then it
-        is started instead). This process' buffered output flushed first (the child's copy of
-        the buffers is never written); the garbage collector held across the fork (the child
-        freezes what it inherits: nothing of this process' is finalized there)."""
-        # what the child imports first, imported here once (a look-up in the child then)
-        import fcntl  # noqa: F401
-        import gc
-        import signal  # noqa: F401
-        import warnings
-        from core.recording.recover import RecordingLock  # noqa: F401
-        fin_r, fin_w = os.pipe()
-        out_r, out_w = os.pipe()
-        for f in (sys.stdout, sys.stderr):
-            try:
-                f.flush()
-            except (AttributeError, OSError, ValueError):
-                pass
-        collecting = gc.isenabled()
-        gc.disable()
-        try:
-            with warnings.catch_warnings():
-                # (Python 3.12's warning counts the native threads too: :func:`_may_fork`
-                # has made sure that none of them runs Python)
-                warnings.simplefilter("ignore", DeprecationWarning)
-                pid = os.fork()
-        except OSError:
-            pid = -1
-        if pid == 0:   # the child: never returns
-            _forked_child(fin_r, out_w, theirs.fileno())
-        if collecting:
-            gc.enable()
-        os.close(fin_r)
-        os.close(out_w)
-        if pid < 0:
-            os.close(fin_w)
-            os.close(out_r)
-            return None
-        return _Forked(pid, fin_w, out_r)
-
-    def start(self, args: tuple, fds: tuple) -> None:
-        """The child told its file: ``fds`` (the lock's, the ring's) through its socket, then
-        ``args`` (``_child``'s) through its pipe."""
-        import socket
-        socket.send_fds(self.sock, [b"f"], list(fds))
-        self.sock.close()
-        out = self.proc.stdin.fileno()
-        _widen(out)
-        _send(out, args)
-
-    def discard(self) -> None:
-        """A child never told its file: ended (it has nothing to write)."""
-        self.sock.close()
-        self.proc.kill()
-        self.proc.wait()
-        self.proc.stdin.close()
-        self.proc.stdout.close()
-
-
-_STARTED: list = []   # the child :func:`prestart` started, not yet taken by a ProcessRecorder
-
-
-def prestart() -> None:
-    """Start the recorder's child now (:class:`_Child`), for the :class:`ProcessRecorder` that
-    this process opens next to take: its imports then run on the other core while this
-    process builds its run (``sonarservo run --record`` calls this first thing), and it is
-    ready by the run's first tick. One child is kept; a child not taken ends with this
-    process (it reads the end of its pipe and exits, writing nothing). Where it cannot be
-    started, the recorder starts its own, as before."""
-    if _STARTED and _STARTED[0].proc.poll() is None:
-        return
-    _STARTED.clear()
-    try:
-        _STARTED.append(_Child())
-    except OSError:
-        pass
-
-
-def _take_child() -> _Child:
-    """The child :func:`prestart` started if it is still alive, else one started now."""
-    while _STARTED:
-        child = _STARTED.pop()
-        if child.proc.poll() is None:
-            return child
-        child.discard()
-    return _Child()
-
-
 class ProcessRecorder(FrameSelection, EngineRecorder):
     """A lossless MCAP trial recording written by a child process (module docstring).
 
@@ -634,10 +430,11 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
     frame_every : int
         Record every Nth sonar frame (1 = all, 0 = none).
     max_pending_frames : int
-        The child's writer's bound (its own queue); the frames the loop hands over and the
-        child has not written are bounded by the ring's room, for which the loop waits.
+        The child's writer's bound (its own queue; None: the writer's default); the frames the
+        loop hands over and the child has not written are bounded by the ring's room, for which
+        the loop waits.
     flush_s : float
-        Longest wall time between the child's chunk flushes, s.
+        Longest wall time between the child's chunk flushes, s (None: the writer's default).
 
     Raises
     ------
@@ -650,12 +447,13 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
 
     def __init__(self, path: str | Path, frame_every: int = 1, max_pending_frames: int | None = None,
                  flush_s: float | None = None) -> None:
-        from core.recording.writer import FLUSH_S, MAX_PENDING_FRAMES, software_version
         self.path = str(path)
         if int(frame_every) < 0:
             raise ValueError(f"frame_every: {frame_every} must be >= 0 (0 = no frames)")
         self.frame_every = int(frame_every)
-        self.max_pending_frames = MAX_PENDING_FRAMES if max_pending_frames is None else int(max_pending_frames)
+        # (None: the writer's own default, which the child fills in: this process does not
+        # import the writer)
+        self.max_pending_frames = None if max_pending_frames is None else int(max_pending_frames)
         from core.recording.recover import RecordingLock
         # the lock taken here (a file another process writes, or one left unfinished, is
         # refused now, before the run) and handed to the child, which holds it from then on
@@ -677,11 +475,12 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
         self._out = self._proc.stdin.fileno()
         self._stuck = False         # the child took nothing for STALL_S: the close kills it
         try:
-            # the software's version handed over (the child would look it up again: ~20 ms of
-            # its start-up in importlib.metadata)
+            # (the software's version, None: the child looks it up itself, beside this
+            # process' set-up; the flush interval None: the writer's)
+            _widen(self._out)
             child.start((self.path, self.frame_every, self.max_pending_frames,
-                         FLUSH_S if flush_s is None else float(flush_s), software_version()["sonarservo"],
-                         RING_BYTES), (lock._fd, ring_fd))
+                         None if flush_s is None else float(flush_s), None, RING_BYTES),
+                        (lock._fd, ring_fd))
         except BaseException:
             child.discard()
             lock.release(finished=True)
@@ -901,8 +700,8 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
 
     def write(self, kind: str, t: float, payload: dict | None = None) -> None:
         """An engine record; an applied command that changes the configuration also records
-        the configuration in force (:func:`core.recording.writer.config_change`)."""
-        from core.recording.writer import config_change
+        the configuration in force (:func:`core.recording.base.config_change`)."""
+        from core.recording.base import config_change
         self._put(("rec", kind, t, payload))
         change = config_change(kind, t, payload, self._engine)
         if change is not None:
@@ -1165,13 +964,16 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
 
     def attach(self, engine: Any, source: dict | None = None) -> None:
         """Record the engine's whole configuration now (and after every applied change) and
-        its whole state (core.engine.state), as the writer thread's recorder does."""
-        from core.recording.writer import start_config, start_state
+        its whole state (core.engine.state), as the writer thread's recorder does; the
+        configuration's record without its last field, the software's version, which the
+        child adds (``"config_start"``: :func:`core.recording.child._take_batch`; this process
+        imports none of the writer's modules, nor ``importlib.metadata``)."""
+        from core.recording.base import start_config, start_state
         self._engine = engine
         if self._anchor is None:
             self._anchor = (time.time_ns(), float(engine.t))
             self._send_out(("anchor", self._anchor))
-        self._put(("config", engine.t, start_config(engine, source, self._anchor, True)))
+        self._put(("config_start", engine.t, start_config(engine, source, self._anchor, True)))
         state = start_state(engine)
         if state is not None:
             self._put(("state", engine.t, state))
@@ -1298,493 +1100,17 @@ class _Tap(TapLink):
         return samples
 
 
-
-# ---------------------------------------------------------------------- the child process
-
-def _take_batch(ring: Any, rec: Any, msg: tuple) -> None:
-    """One hand-over ``("items", head, batch)`` taken in the child: each of the pipe's items
-    fed to ``rec`` (a :class:`_ChildRecorder`) in its place among the ring's records (those
-    before its head read first, by ``ring``, a :class:`_RingReader`, or None: no ring), a
-    name told kept, a poll's frames put together again; then the ring read up to ``head``
-    and the batch's end (``_after_batch``: a chunk closed every flush_s, the rate). The
-    child's main and ``bench/bench_record.py --child`` alike."""
-    _, head, batch = msg
-    for pos, ns, item in batch:   # each in its place among the ring's records
-        if ring is not None:
-            ring.read(pos)
-        if item[0] == "name":
-            ring.names[int(item[1])] = item[2]
-        else:
-            if item[0] == "poll" and ring is not None:
-                item = ring.frames(item)
-            elif item[0] == "fix":   # a fix's numbers (the loop's _write_ring): its record here
-                try:
-                    item = ("rec", "fix", item[1], fix_record_of(item[2]))
-                except Exception:  # noqa: BLE001 - as the writer thread: counted, never raised
-                    rec._dropped_loop += 1
-                    continue
-            rec.feed(ns, item)
-    if ring is not None:
-        ring.read(head)
-    rec._after_batch()
+#: the child's side, in :mod:`core.recording.child` (which imports the writer's modules: this
+#: module, the loop's side, does not), reached from here as before
+_CHILD_NAMES = frozenset(("_child", "_child_main", "_take_batch", "_ChildRecorder", "_RingReader",
+                          "_EngineTime", "STATUS_S", "SYNC_BYTES", "_forked_child"))
 
 
-def _child(sock_fd: int) -> int:
-    """The recorder's writing half (module docstring): its pipe from the parent on fd 0, its
-    reports to it on fd 1, ``sock_fd`` the socket that brings the lock's and the ring's fds."""
-    import signal
-    # a Ctrl-C at the terminal reaches the whole process group: the parent stops its run, the
-    # child goes on to the end of its pipe and finishes the file
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    from core.recording.recover import RecordingLock
-    import select
-    # the pipe unbuffered: what select says is there is all there is (no read-ahead hidden in
-    # a buffer), so the wait below for the next batch can time out to close a chunk
-    fin, out = open(0, "rb", buffering=0, closefd=False), 1
-    told = _recv(fin)
-    if told is None:   # a child started ahead (prestart) that no recorder took: nothing to write
-        return 0
-    path, frame_every, max_frames, flush_s, version, ring_bytes = told
-    import socket
-    with socket.socket(fileno=sock_fd) as sock:   # the lock's and the ring's (_Child.start)
-        _, (lock_fd, ring_fd), _, _ = socket.recv_fds(sock, 1, 2)
-    shared = (ring_fd, ring_bytes)
-    from core.recording import writer
-    writer._SONARSERVO_VERSION = version   # the parent's: the same installation
-    try:
-        rec = _ChildRecorder(path, frame_every=frame_every, max_pending_frames=max_frames,
-                             flush_s=flush_s, lossless=True, lock=RecordingLock.adopt(path, lock_fd))
-    except Exception as exc:  # noqa: BLE001 - the parent raises it as ValueError
-        _send(out, ("error", str(exc)))
-        return 1
-    ring = _RingReader(rec, *shared) if shared else None
-    rec._report_fd = out
-    try:
-        _send(out, ("ready",))
-    except OSError:   # the parent is gone already (a short run that ended or was killed
-        rec._report_fd = None   # before this process started): write what it handed over
-    while True:
-        if not select.select([fin], [], [], rec.flush_s)[0]:
-            # no batch for a flush interval (the loop paused): the chunk in progress closed
-            # all the same, so that a recording killed now loses at most flush_s of it
-            rec._after_batch()
-            rec.report()
-            continue
-        msg = _recv(fin)
-        if msg is None or msg[0] == "close":
-            break
-        if msg[0] == "anchor":
-            if rec._anchor is None:
-                rec._anchor = msg[1]
-            continue
-        _take_batch(ring, rec, msg)   # the items in their places, a chunk closed every flush_s
-        rec.report()
-    rec.close()
-    rec.report(force=True)
-    return 0
-
-
-try:
-    from core.recording.writer import McapRecorder as _McapRecorder
-except ImportError:  # pragma: no cover - the package's own import order
-    _McapRecorder = object  # type: ignore[assignment,misc]
-
-
-class _ChildRecorder(_McapRecorder):
-    """The child's :class:`McapRecorder`: items come in as the parent's loop handed them over
-    (with their wall times); the frames it wrote and its counters go back to the parent."""
-
-    _report_fd: int | None = None
-    #: written as the items come in, in this process' main thread: a writer thread here
-    #: woke every 0.1 s (the loop waited for its frames' places) and, holding the GIL while it
-    #: built messages, kept the thread reading the pipe from it (the loop waited on the pipe)
-    threaded = False
-    #: the images raw: 3 ms of PNG encoding a frame was the largest part of this process's
-    #: work, and a lockstep loop waits on it (docs/RECORDINGS.md, "Why raw pixels")
-    png_images = False
-
-    def __init__(self, *a: Any, **kw: Any) -> None:
-        self._freed = 0
-        self._report_lock = threading.Lock()
-        self._reported = 0.0
-        self.engine_t = _EngineTime()
-        super().__init__(*a, **kw)
-        self._engine = self.engine_t
-        # the file's pages sent to the disk as the recording goes (``os.fdatasync`` in a thread
-        # of its own, the GIL released), so that the close's ``fsync`` has only the last ones
-        # left: with all of a 120 s image run's 37 MB still in the page cache it took ~150 ms
-        # of the recorded run's wall after the loop's end
-        self._synced = 0             # bytes written when the last fdatasync began
-        self._sync_error: OSError | None = None
-        self._sync_due = threading.Event()
-        self._sync_stop = False
-        self._syncer = threading.Thread(target=self._sync_loop, name="core-recorder-sync", daemon=True)
-        self._syncer.start()
-
-    def _sync_loop(self) -> None:
-        fd = self._fh.fileno()
-        done = 0   # the bytes written when the last fdatasync asked for began
-        while True:
-            self._sync_due.wait()
-            self._sync_due.clear()
-            # one asked for (_after_batch) is done even when the close has come first: a disk
-            # error it meets is the close's to say, whatever this thread's turn on the CPU
-            if self._synced != done:
-                done = self._synced
-                try:
-                    os.fdatasync(fd)
-                except OSError as exc:   # kept for the close: the file cannot be finished
-                    self._sync_error = exc
-                    return
-            if self._sync_stop:
-                return
-
-    def _after_batch(self) -> None:
-        super()._after_batch()
-        if self.bytes - self._synced >= SYNC_BYTES and not self._sync_due.is_set():
-            self._synced = self.bytes
-            self._sync_due.set()
-
-    def close(self) -> None:
-        if not self._closed:
-            self._sync_stop = True
-            self._sync_due.set()
-            self._syncer.join()
-            if self._sync_error is not None:   # (a later fsync would not report it again)
-                self._fail(self._sync_error, "sending it to the disk")
-        super().close()
-
-    def feed(self, ns: int, item: tuple) -> None:
-        """One item the parent's loop handed over at wall time ``ns``."""
-        if item[0] == "rec" or item[0] == "tick" or item[0] == "poll" or item[0] == "encoded":
-            t = item[2] if item[0] == "rec" else item[1]
-            if isinstance(t, float):
-                self.engine_t.t = t
-        n = frames_in(item)
-        if self._closed:
-            self._dropped_loop += 1
-            self.frames_dropped += n
-            self._free(n)
-            return
-        self._pending_frames += n
-        self._item_ns = ns
-        self._write_item(item)   # here, in this process' one thread (no writer thread to wake)
-
-    def _free(self, n: int) -> None:
-        """``n`` frames written (or dropped): told with the next report (at least every
-        ``STATUS_S``; the loop waits on the ring's room, not on these)."""
-        if n:
-            with self._report_lock:
-                self._freed += n
-
-    def _handle(self, item: tuple, X: Any) -> None:
-        try:
-            super()._handle(item, X)
-        finally:
-            self._free(frames_in(item))
-
-    def _drop(self, item: tuple) -> None:
-        super()._drop(item)
-        self._free(frames_in(item))
-
-    def report(self, force: bool = False) -> None:
-        """Frames written since the last report, and the counters, to the parent."""
-        now = time.monotonic()
-        if self._report_fd is None or (not force and now - self._reported < STATUS_S):
-            return
-        with self._report_lock:
-            freed, self._freed = self._freed, 0
-            self._reported = now
-            try:
-                _send(self._report_fd, ("status", freed, self.status(), self._detail(),
-                                        now - self._last_flush))
-            except OSError:
-                self._report_fd = None   # the parent is gone: write on, report nothing
-
-
-class _RingReader:
-    """The child's side of the ring: the ticks' and polls' records read up to the head the loop
-    told, each written as the messages of the item the loop would have handed over through the
-    pipe (the tick's CDR as ``cdr.tick_cdr`` writes its record, the samples' as
-    ``cdr.sample_cdr``) and fed to the recorder in order; how far it has read (the tail)
-    written back for the loop."""
-
-    def __init__(self, rec: "_ChildRecorder", fd: int, size: int) -> None:
-        self.rec, self.size = rec, int(size)
-        self.mm = mmap.mmap(fd, _RING_AT + self.size)
-        os.close(fd)
-        self.tail = 0
-        self.names: dict[int, Any] = {}
-        self._sigs: dict[int, tuple] = {}
-        self._rows: dict[tuple, tuple] = {}           # a tick's and its poll's layout, by their key
-        self._keys: dict[int, Any] = {}               # ... and the key's getter, by the samples' classes
-        self.pixels: dict[int, np.ndarray] = {}   # a frame's pixels read, by where they were
-        self._bearings: Any = None   # the last frame's bearings (a frame's _PixelsInRing.same)
-
-    def frames(self, item: tuple) -> tuple:
-        """A poll handed over through the pipe with its frames whole again (their pixels, read
-        from the ring before it: :class:`_PixelsInRing`)."""
-        samples = item[3]
-        if not any(type(s) is _PixelsInRing for s in samples):
-            return item
-        out = []
-        for s in samples:
-            if type(s) is _PixelsInRing:
-                state = list(s.state)
-                state[_IMAGE_AT] = self.pixels.pop(s.at).view(np.dtype(s.dtype)).reshape(s.shape)
-                if s.same:   # (the bearings of the frame before it)
-                    state[_BEARINGS_AT] = self._bearings
-                else:
-                    self._bearings = state[_BEARINGS_AT]
-                frame = copyreg.__newobj__(s.cls)
-                frame.__setstate__(tuple(state))
-                s = frame
-            out.append(s)
-        return (*item[:3], tuple(out), *item[4:])
-
-    def _layout(self, sig: int) -> tuple:
-        """How a poll whose samples' classes are the name ``sig`` lies in the ring: the
-        ``struct`` of its samples' fields, and per sample its class's maker, its fields' count
-        and which are bools; taken once a name."""
-        got = self._sigs.get(sig)
-        if got is None:
-            lay = [(M.slot_maker(c), _LAYOUTS[c][1], _LAYOUTS[c][2]) for c in self.names[sig]]
-            got = self._sigs[sig] = (struct.Struct(f"<{sum(k for _, k, _ in lay)}d"), lay)
-        return got
-
-    def _samples(self, sig: int, at: int) -> tuple:
-        """The samples of a poll whose classes are the name ``sig``, their fields at ``at``."""
-        row, lay = self._layout(sig)
-        vals = row.unpack_from(self.mm, at)
-        out, i = [], 0
-        for make, k, bools in lay:
-            v = vals[i:i + k]
-            i += k
-            if True in bools:
-                v = [bool(x) if b else x for x, b in zip(v, bools)]
-            out.append(make(*v))
-        return tuple(out)
-
-    def _row_spec(self, key: tuple) -> tuple:
-        """How a ring's tick row and its poll (``key``: the row's mode, errors' keys, estimate
-        present, errors None, samples' classes and the 5 samples' counts, :meth:`_row_keys`)
-        are written: the poll's, its samples' and the tick's CDR messages as ONE ``struct``
-        pack of the row's numbers (and the constants its key fixes, appended to the row: the
-        CDR header, NaN for a value that is None, the counts, the tick's texts), cut at each
-        message's end. Returns the struct, the getter of its values from the row with the
-        constants, the constants, each message's slice of the pack, the getter of their core
-        times, their topics and their schemas."""
-        m, ek, has_est, none, sig, *counts = key
-        none, sig, has_est = int(none), int(sig), has_est != 0.0
-        classes = self.names[sig] if sig >= 0 else ()   # (-1: a tick without its poll)
-        names = tuple(self.names[int(ek)])
-        n_err = min(len(names), 4)
-        tail = cdr.tick_tail(str(self.names[int(m)]), names[:n_err])
-        at = _TICK_HEAD.size // 8   # the poll's fields follow the tick's numbers
-        fields_n = sum(_LAYOUTS[c][1] for c in classes)
-        base = at + fields_n        # the constants' place, after the row
-        consts = (cdr.HEADER_U32, math.nan, False, 0, len(classes), *map(int, counts), n_err, tail)
-        HDR, NAN, FALSE, ZERO, N, COUNTS, N_ERR, TAIL = (base, base + 1, base + 2, base + 3, base + 4,
-                                                         range(base + 5, base + 10), base + 10, base + 11)
-        fmts, order, ends, times, size, topics, schemas = [], [], [], [], 0, [], []
-        if sig >= 0:
-            fmts.append(cdr.POLL[0].format[1:])
-            order += [HDR, _R_PT, _R_ARMED, N, ZERO, ZERO]
-            ends.append(size := size + cdr.POLL[0].size)
-            times.append(_R_PT)
-            topics.append(S.POLL_TOPIC)
-            schemas.append(S.POLL_CDR)
-        i = at
-        for cls in classes:
-            name = cls.__name__
-            st, fnames, _ = cdr.SAMPLES[name]
-            fmts.append(st.format[1:])
-            order += [HDR, *range(i, i + len(fnames))]
-            times.append(i + fnames.index("t"))
-            i += len(fnames)
-            ends.append(size := size + st.size)
-            topics.append(f"{S.INPUT}/{S.SAMPLE_TOPICS[name]}")
-            schemas.append(S.SAMPLE_CDR[name])
-        head = cdr.tick_head(n_err)
-        fmts.append(head.format[1:] + f"{len(tail)}s")
-        est = (range(_R_EST_F.start, _R_EST_F.stop), _R_VALID) if has_est else ([NAN] * (_R_EST_F.stop - _R_EST_F.start), FALSE)
-        order += [HDR, _R_T, *est[0], est[1], _R_HAS_EST, *range(_R_TAU.start, _R_TAU.stop), *COUNTS, N_ERR,
-                  *(NAN if none >> j & 1 else _R_ERR_AT + j for j in range(n_err)), TAIL]
-        ends.append(size + head.size + len(tail))
-        times.append(_R_T)
-        topics.append(S.TICK_TOPIC)
-        schemas.append(S.TICK_CDR)
-        cuts = tuple(slice(a, b) for a, b in zip((0, *ends[:-1]), ends))
-        if len(times) == 1:   # (a tick alone: the getters of one value give it, not a tuple)
-            only = times[0]
-            return (struct.Struct("<" + "".join(fmts)), operator.itemgetter(*order), consts, cuts,
-                    lambda row: (row[only],), tuple(topics), tuple(schemas))
-        return (struct.Struct("<" + "".join(fmts)), operator.itemgetter(*order), consts, cuts,
-                operator.itemgetter(*times), tuple(topics), tuple(schemas))
-
-    def _row_keys(self, sig: int) -> Any:
-        """The getter of :meth:`_row_spec`'s key from a tick row with its poll of the samples'
-        classes ``sig``: what the layout and its constants depend on (the values packed as
-        they are, armed, valid and the samples' bools among them, are not in it)."""
-        got = self._keys.get(sig)
-        if got is None:
-            got = self._keys[sig] = operator.itemgetter(
-                _R_MODE, _R_EKEYS, _R_HAS_EST, _R_NONE, _R_SIG, *range(_R_COUNTS.start, _R_COUNTS.stop))
-        return got
-
-    def _poll_msgs(self, sig: int, at: int, t: float, armed: bool) -> list:
-        """The messages ``(topic, schema, t, data)`` of a poll alone in the ring (samples'
-        classes the name ``sig``, their fields at ``at``), CDR: as ``item_messages`` of it."""
-        samples = self._samples(sig, at)
-        msgs = [(S.POLL_TOPIC, S.POLL_CDR, t, cdr.poll_cdr(t, armed, len(samples), 0, 0))]
-        for smp in samples:
-            name = type(smp).__name__
-            msgs.append((f"{S.INPUT}/{S.SAMPLE_TOPICS[name]}", S.SAMPLE_CDR[name], smp.t, cdr.sample_cdr(smp)))
-        return msgs
-
-    def read(self, upto: int) -> None:
-        """Every record before byte ``upto`` (a head the loop told) fed to the recorder: the
-        ticks' and polls' messages encoded here (a tick's, with its poll's where the row has
-        it, by its layout's one pack, :meth:`_row_spec`; a poll alone by :meth:`_poll_msgs`)
-        and written together (:meth:`_write`)."""
-        mm, mask, tail = self.mm, self.size - 1, self.tail
-        msgs: list = []    # the messages (topic, schema, t, data) read so far, in order
-        ends: list = []    # where each item's messages end among them
-        last_t = None      # the latest item's core time
-        while tail < upto:
-            off = _RING_AT + (tail & mask)
-            code = _CODE.unpack_from(mm, off)[0]
-            if code == _TICK:
-                v = _TICK_HEAD.unpack_from(mm, off)
-                sig = int(v[_R_SIG])
-                tail += _TICK_HEAD.size
-                # a tick with its poll (nearly every row): one pack of the two; without one
-                # (its poll went through the pipe, or had no sample), the tick's alone
-                if sig >= 0:
-                    fields = self._layout(sig)[0]
-                    row = v + fields.unpack_from(mm, off + _TICK_HEAD.size)
-                    tail += fields.size
-                else:
-                    row = v
-                if not _isfinite(sum(row)):   # a NaN or an infinity (the sum is one)
-                    row = _canonical(row)
-                key = self._row_keys(sig)(row)
-                spec = self._rows.get(key)
-                if spec is None:
-                    spec = self._rows[key] = self._row_spec(key)
-                st, get, consts, cuts, times, topics, schemas = spec
-                # the row's messages: one pack, cut at their ends (slices made once a layout)
-                msgs += zip(topics, schemas, times(row), map(st.pack(*get(row + consts)).__getitem__, cuts))
-                if sig >= 0:
-                    ends.append(len(msgs) - 1)   # the poll's item, then the tick's
-                ends.append(len(msgs))
-                last_t = v[_R_T]
-            elif code == _POLL:   # a poll alone (another item came between it and its tick)
-                _, sig, pt, armed = _POLL_HEAD.unpack_from(mm, off)
-                sig, armed, at = int(sig), armed != 0.0, off + _POLL_HEAD.size
-                tail += _POLL_HEAD.size
-                if sig >= 0:
-                    tail += self._layout(sig)[0].size
-                    msgs += self._poll_msgs(sig, at, pt, armed)
-                    ends.append(len(msgs))
-                    last_t = pt
-            elif code == _PIXELS:   # a frame's, kept for the frame that comes through the pipe
-                n = int(_PIXELS_HEAD.unpack_from(mm, off)[1])
-                at = off + _PIXELS_HEAD.size
-                self.pixels[tail] = np.frombuffer(mm, np.uint8, n, at).copy()
-                tail += _PIXELS_HEAD.size + ((n + 7) & ~7)
-            elif code == _WRAP:
-                tail += self.size - (tail & mask)
-            else:
-                raise ValueError(f"the recorder's ring: a record of kind {code!r} at byte {tail}")
-        self._write(msgs, ends, last_t)
-        self.tail = tail
-        _Q.pack_into(mm, 0, tail)
-
-    def _write(self, msgs: list, ends: list, last_t: float | None) -> None:
-        """Items' messages read from the ring (:meth:`read`) to the recorder: in one pass
-        (:meth:`core.recording.writer.McapRecorder.write_encoded`) once its first item is
-        written (its frame transform) and while it is open; else item by item, as ``feed``
-        takes them. ``last_t``: the latest item's core time (the recorder's engine time)."""
-        if not ends:
-            return
-        rec = self.rec
-        if rec._tf_done and not rec._closed:
-            rec.engine_t.t = last_t
-            rec.write_encoded(msgs, ends)
-            return
-        at = 0
-        for end in ends:
-            rec.feed(None, ("encoded", msgs[at][2], [(*m, None) for m in msgs[at:end]]))
-            at = end
-
-class _EngineTime:
-    """The core time of the latest item, as the child knows the engine (its status messages)."""
-
-    t: float | None = None
-
-
-def _forked_child(fin: int, out: int, sock: int) -> None:
-    """The forked child (:meth:`_Child._fork`), in the copy of the parent's process: what the
-    parent's objects hold frozen (``gc.freeze``: none finalized here, a file of theirs closing
-    a number this process has reused), the pipes on fds 0 and 1 and the socket on 3 as a
-    started child has them, every other fd it inherited closed (another child's pipes, files:
-    a parent gone must leave this one reading the end of its pipe); then :func:`_child` and
-    gone at once (``os._exit``: it never returns into the parent's code)."""
-    code = 1
-    try:
-        import gc
-        import fcntl
-        import signal
-        gc.freeze()
-        gc.enable()
-        # the parent's own signal handlers are not this process' (a started child has none)
-        signal.set_wakeup_fd(-1)
-        for sig in signal.valid_signals():
-            try:
-                if callable(signal.getsignal(sig)):
-                    signal.signal(sig, signal.SIG_DFL)
-            except (OSError, ValueError):
-                pass
-        fin, out, sock = (fcntl.fcntl(fd, fcntl.F_DUPFD, 16) for fd in (fin, out, sock))
-        os.dup2(fin, 0)
-        os.dup2(out, 1)
-        os.dup2(sock, 3)
-        try:   # (those open, not every number up to the limit: a million close calls)
-            inherited = [int(fd) for fd in os.listdir("/proc/self/fd")]
-        except OSError:
-            inherited = range(4, 1024)
-        for fd in inherited:
-            if fd >= 4:
-                try:
-                    os.close(fd)
-                except OSError:
-                    pass
-        code = _child(3)
-    except BaseException:  # noqa: BLE001 - said, and the process ends
-        try:
-            import traceback
-            traceback.print_exc()
-            sys.stderr.flush()
-        except BaseException:  # noqa: BLE001
-            pass
-    finally:
-        os._exit(code)
-
-
-def _child_main() -> None:
-    """The started child's process (``python -S -c _BOOT FD``): :func:`_child`, then gone at once."""
-    code = _child(int(sys.argv[1]))
-    # the file finished and closed, the lock released, the last report written (os.write: no
-    # buffer of ours holds it): gone at once, without the interpreter's teardown (its modules'
-    # and objects' clean-up, ~70 ms of a recorded run's wall that the parent's close waited for)
-    sys.stdout.flush()
-    sys.stderr.flush()
-    os._exit(code)
-
-
-if __name__ == "__main__":
-    # the module's own code, not this ``__main__`` copy of it: what the parent pickles names
-    # core.recording.process's classes (a frame's pixels in the ring, :class:`_PixelsInRing`)
-    from core.recording.process import _child_main as _main
-    _main()
+def __getattr__(name: str) -> Any:
+    if name in _CHILD_NAMES:
+        if name == "_forked_child":
+            from core.recording import fork
+            return fork._forked_child
+        from core.recording import child
+        return getattr(child, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -70,7 +70,8 @@ from core import messages as M
 from core.jsonable import jsonable
 from core.recording import build as X
 from core.recording import cdr, codec
-from core.recording.base import EngineRecorder, FrameSelection
+from core.recording.base import (EngineRecorder, FrameSelection, TapLink, frame_count, frames_in,  # noqa: F401
+                                 config_change, start_config as base_start_config, start_state)
 from core.recording import schemas as S
 
 _isfinite = math.isfinite
@@ -88,16 +89,6 @@ CHUNK_BYTES = 1 << 20   # a chunk is closed once its records pass this size (or 
 _clock, _sleep = time.perf_counter, time.sleep  # the writer's pacing (tests inject a clock)
 _open_output = open  # how the file is opened (a test gives a simulated full disk)
 _STOP = object()   # what a recorder's close queues: the worker drains up to it and ends
-
-
-def frame_count(samples: Any) -> int:
-    """How many sonar frames a poll's samples hold."""
-    return list(map(type, samples)).count(M.SonarFrame)
-
-
-def frames_in(item: tuple) -> int:
-    """How many sonar frames a queued item holds (a poll's; any other none)."""
-    return frame_count(item[3]) if item[0] == "poll" else 0
 
 
 #: the sonarservo package's version, looked up once (``importlib.metadata``, ~20 ms) or handed
@@ -118,45 +109,9 @@ def software_version() -> dict:
 
 
 def start_config(engine: Any, source: dict | None, anchor: tuple[int, float], lossless: bool) -> dict:
-    """The ``/sonarservo/config`` message at the start: the engine's whole configuration,
-    ``source`` (scenario or link file, seed), the clock (``anchor``: wall ns at core time t)."""
-    wall_ns, t0 = anchor
-    return {"reason": "start", "t": float(engine.t),
-            "clock": {"log_time": ("ns since the epoch = wall_ns + (core time - t) * 1e9" if lossless
-                                   else "ns since the epoch when the loop handed the message over"),
-                      "wall_ns": wall_ns, "t": t0},
-            "engine": codec.config_to_json(engine.config),
-            "params": engine._params_dict(), "source": jsonable(source or {}),
-            "version": software_version()}
-
-
-def start_state(engine: Any) -> dict | None:
-    """The ``/sonarservo/state`` message at the start: the engine's whole state
-    (:func:`core.engine.state.snapshot`), taken now, in the loop thread. None for an engine
-    without one (a test's stand-in); a state that cannot be taken is said in an alert and the
-    recording goes on without it (its replay then starts from the configuration)."""
-    from core.engine.state import COMPONENTS, snapshot
-    if not all(hasattr(engine, p.split(".")[0]) for p in COMPONENTS):
-        return None
-    try:
-        return snapshot(engine).as_json()
-    except Exception as exc:  # noqa: BLE001 - the recording itself must not fail on it
-        alert = getattr(engine, "_alert", None)
-        if alert is not None:
-            alert("warning", f"recording: the engine's state at the start not recorded "
-                             f"({type(exc).__name__}: {exc}): its replay starts from the configuration")
-        return None
-
-
-def config_change(kind: str, t: float, payload: dict | None, engine: Any) -> dict | None:
-    """The configuration in force after an applied command that changes it (set, revert,
-    save_defaults), as ``/sonarservo/config`` records it; None for any other record."""
-    if kind != "command" or engine is None or not payload:
-        return None
-    ack = payload.get("ack") or {}
-    if ack.get("ok") and ack.get("op") in ("set", "revert", "save_defaults"):
-        return {"reason": f"command {ack.get('op')}", "t": float(t), "params": engine._params_dict()}
-    return None
+    """The ``/sonarservo/config`` message at the start (:func:`core.recording.base.start_config`),
+    the software's version (:func:`software_version`) its last field."""
+    return {**base_start_config(engine, source, anchor, lossless), "version": software_version()}
 
 
 class LoopPaced:
@@ -167,6 +122,10 @@ class LoopPaced:
 
     lossless = False
     _tick_prev = _tick_start = _tick_end = 0.0
+
+    def tick_began(self) -> None:
+        """A tick begins (the link tap's ``now``, :class:`core.recording.base.TapLink`): noted."""
+        self._tick_prev, self._tick_start = self._tick_start, _clock()
     _stopping = False   # the close's mark was drained: the worker's last batch
     _q: queue.SimpleQueue
     _pending = 0
@@ -990,43 +949,3 @@ def item_messages(item: tuple, log_ns: Any, pause: Any = _nothing, want: Any = _
                 yield f"{S.PREFIX}/{kind}", S.LOG_SCHEMA, t, log(rec, ns, src, line()), None
             if want(f"{S.JOURNAL}/{kind}"):
                 yield f"{S.JOURNAL}/{kind}", S.journal_schema(kind), t, {k: v for k, v in rec.items() if k != "kind"}, None
-
-
-class TapLink:
-    """A link whose polls and health the recorder keeps; everything else is the link's own."""
-
-    def __init__(self, link: Any, recorder: McapRecorder) -> None:
-        self._link = link
-        self._rec = recorder
-        self._t = 0.0
-
-    def __getattr__(self, name: str) -> Any:
-        return getattr(self._link, name)
-
-    @property
-    def armed(self) -> bool:
-        return self._link.armed
-
-    def now(self) -> float:
-        """The link's time; called as a tick begins, so it also notes when (for the writer)."""
-        rec = self._rec
-        rec._tick_prev, rec._tick_start = rec._tick_start, _clock()
-        self._t = self._link.now()
-        return self._t
-
-    def _time(self) -> float:
-        """The time a poll's and a health row's records take: the tick's, noted by :meth:`now`."""
-        return self._t
-
-    def poll(self) -> list:
-        samples = self._link.poll()
-        self._rec.inputs(self._t, samples, self._link.armed)
-        return samples
-
-    def health(self) -> dict:
-        h = self._link.health()
-        self._rec.health(self._time(), h)
-        out = dict(h)
-        row = self._rec.link_health()
-        out[row.name] = row  # "recorder" (or "foxglove": the live view taps the link too)
-        return out
