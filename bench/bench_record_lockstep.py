@@ -41,7 +41,8 @@ which only notes the monotonic clock when the loop (``sim.stretch.run_lockstep``
 alternated unrecorded / recorded, a pair a round. Per process: its wall from its start to its
 exit (the recording finished, the JSON written), the run's own ``realtime_factor`` (the loop's
 wall) and the time from the loop's end to the process's exit. Reported: medians and the paired
-ratios recorded / unrecorded.
+ratios recorded / unrecorded; with ``--compare-tree DIR`` a pair of each tree a round (the
+order swapped every round), and this tree's paired process wall over DIR's in the same round.
 """
 from __future__ import annotations
 
@@ -241,36 +242,53 @@ def process_run(root: str, seed: int, duration: float, record: bool, tmp: str, s
 
 
 def process_runs(args: argparse.Namespace) -> int:
-    """``--process``: whole processes, unrecorded and recorded alternated (module docstring)."""
+    """``--process``: whole processes, unrecorded and recorded alternated (module docstring);
+    with ``--compare-tree DIR`` each round runs this tree's pair and DIR's, in turn (the order
+    swapped every round), and each tree is reported, with this tree's paired ratio over DIR's
+    of the same round."""
     med = statistics.median
     tmp = tempfile.mkdtemp(prefix="bench-record-process-")
     modes = ("off", "on", *(("spawn",) if args.spawn else ()))
-    res: dict = {m: [] for m in modes}
+    trees = {"this tree": _ROOT}
+    if args.compare_tree:
+        trees["other"] = str(Path(args.compare_tree).resolve())
+    res: dict = {t: {m: [] for m in modes} for t in trees}
     loads = [os.getloadavg()[0]]
     size = 0
     for r in range(args.repeats):
-        for mode in (modes if r % 2 == 0 else modes[::-1]):
-            wall, rtf, tail, b = process_run(_ROOT, args.seed, args.duration, mode != "off", tmp,
-                                             spawn=mode == "spawn")
-            size = b or size
-            res[mode].append((wall, rtf, tail))
-            print(f"repeat {r} {mode:>3}: process wall {wall:.3f} s, the loop {rtf:.0f}x real time "
-                  f"({args.duration / rtf:.3f} s), loop's end to exit {tail * 1e3:.0f} ms; load "
-                  f"{os.getloadavg()[0]:.2f}", flush=True)
+        for tree in (list(trees) if r % 2 == 0 else list(trees)[::-1]):
+            for mode in (modes if r % 2 == 0 else modes[::-1]):
+                wall, rtf, tail, b = process_run(trees[tree], args.seed, args.duration, mode != "off", tmp,
+                                                 spawn=mode == "spawn")
+                size = b or size
+                res[tree][mode].append((wall, rtf, tail))
+                print(f"repeat {r} {tree if len(trees) > 1 else ''} {mode:>3}: process wall {wall:.3f} s, "
+                      f"the loop {rtf:.0f}x real time ({args.duration / rtf:.3f} s), loop's end to exit "
+                      f"{tail * 1e3:.0f} ms; load {os.getloadavg()[0]:.2f}", flush=True)
         loads.append(os.getloadavg()[0])
     print(f"sonarservo run paper-calm --seed {args.seed} --duration {args.duration:g} [--record], "
-          f"{args.repeats} pairs of fresh processes; load average {min(loads):.2f}-{max(loads):.2f} "
-          f"on {os.cpu_count()} CPUs; file {size / 1e6:.1f} MB")
-    rows = {m: [(w, rtf, args.duration / rtf, tail) for w, rtf, tail in runs] for m, runs in res.items()}
-    for mode in modes[1:]:
-        if len(modes) > 2:
-            print(f" recorded, the child {'started' if mode == 'spawn' else 'as the tree has it'}:")
-        for k, what, fmt in ((0, "process wall", "{:.3f} s"), (1, "loop realtime_factor", "{:.0f}x"),
-                             (2, "loop's wall", "{:.3f} s"), (3, "loop's end to exit", "{:.3f} s")):
-            off, on = med(x[k] for x in rows["off"]), med(x[k] for x in rows[mode])
-            paired = [b[k] / a[k] for a, b in zip(rows["off"], rows[mode])]
-            print(f"  {what:22s} off {fmt.format(off)}  on {fmt.format(on)}  paired on / off: median "
-                  f"{med(paired):.3f} ({' '.join(f'{x:.3f}' for x in paired)})")
+          f"{args.repeats} pairs of fresh processes{' a tree' if len(trees) > 1 else ''}; load average "
+          f"{min(loads):.2f}-{max(loads):.2f} on {os.cpu_count()} CPUs; file {size / 1e6:.1f} MB")
+    paired_wall = {}
+    for tree, path in trees.items():
+        if len(trees) > 1:
+            print(f"{tree} ({path}):")
+        rows = {m: [(w, rtf, args.duration / rtf, tail) for w, rtf, tail in runs] for m, runs in res[tree].items()}
+        for mode in modes[1:]:
+            if len(modes) > 2:
+                print(f" recorded, the child {'started' if mode == 'spawn' else 'as the tree has it'}:")
+            for k, what, fmt in ((0, "process wall", "{:.3f} s"), (1, "loop realtime_factor", "{:.0f}x"),
+                                 (2, "loop's wall", "{:.3f} s"), (3, "loop's end to exit", "{:.3f} s")):
+                off, on = med(x[k] for x in rows["off"]), med(x[k] for x in rows[mode])
+                paired = [b[k] / a[k] for a, b in zip(rows["off"], rows[mode])]
+                if k == 0 and mode == "on":
+                    paired_wall[tree] = paired
+                print(f"  {what:22s} off {fmt.format(off)}  on {fmt.format(on)}  paired on / off: median "
+                      f"{med(paired):.3f} ({' '.join(f'{x:.3f}' for x in paired)})")
+    if len(trees) > 1:
+        over = [a / b for a, b in zip(paired_wall["this tree"], paired_wall["other"])]
+        print(f"this tree's paired process wall over the other's, same round: median {med(over):.3f} "
+              f"({' '.join(f'{x:.3f}' for x in over)})")
     if args.json:
         print(json.dumps({"res": res, "loads": loads, "bytes": size}))
     return 0
@@ -285,7 +303,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--split", action="store_true", help="also runs recorded without the hand-over")
     ap.add_argument("--idle-child", action="store_true",
                     help="also runs recorded with a child that writes nothing (the loop's side alone)")
-    ap.add_argument("--compare-tree", metavar="DIR", help="also DIR's tree, pairs alternated in fresh processes")
+    ap.add_argument("--compare-tree", metavar="DIR", help="also DIR's tree, pairs alternated in fresh processes "
+                    "(with --process: a pair of each tree a round)")
     ap.add_argument("--process", action="store_true",
                     help="whole `sonarservo run` processes instead, unrecorded and recorded alternated")
     ap.add_argument("--spawn", action="store_true",
