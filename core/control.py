@@ -187,6 +187,27 @@ def check_standoff(x_d: float, standoff_m: float) -> float:
     return x_d
 
 
+#: x_d is held at most this fraction of the sonar's range (:func:`check_reach`): the wall must
+#: stay inside the fan, with the beams either side of the normal (at ``x_d / cos(bearing)``)
+#: and the approach's overshoot still in range, or the fixes stop and dead reckoning steers
+SONAR_REACH_FRACTION = 0.9
+
+
+def check_reach(x_d: float, range_m: float, source: str = "") -> float:
+    """``x_d`` if it is within :data:`SONAR_REACH_FRACTION` of the sonar's range ``range_m``
+    (m; ``inf``: not known), else a ParameterError naming x_d, the reach and where the range
+    is known from (``source``): a setpoint beyond what the sonar sees would send the vehicle
+    away from the wall until it leaves the fan, then on dead reckoning (LOST WALL, TOO NEAR's
+    back-off towards x_d) into whatever lies behind it. Returns x_d, m."""
+    reach = SONAR_REACH_FRACTION * range_m
+    if not x_d <= reach:
+        whence = f", {source}" if source else ""
+        raise ParameterError(f"x_d: {x_d:g} m is beyond the sonar's usable reach {reach:g} m "
+                             f"({SONAR_REACH_FRACTION:g} x its range {range_m:g} m{whence}): "
+                             f"the wall would leave the fan")
+    return x_d
+
+
 #: the standoff rules judge the estimate this many standard deviations towards the wall: the
 #: wall is taken to be as near as ``x - STANDOFF_SIGMAS sigma_x`` (one-sided, about 97.7 %)
 STANDOFF_SIGMAS = 2.0

@@ -24,7 +24,7 @@ import numpy as np
 from core.protocols import DecodeError
 from core.validate import ParameterError, bounded
 
-__all__ = ["Limit", "OutOfBounds", "check", "check_sonar_frame", "SonarFrameLimits"]
+__all__ = ["Limit", "OutOfBounds", "check", "check_sonar_beam", "check_sonar_frame", "SonarFrameLimits"]
 
 
 class OutOfBounds(DecodeError):
@@ -295,6 +295,76 @@ PING360_DELAY = Limit("delay", 0, 100, "ms", "an auto-transmit scan waits 0-100 
 PING360_RANGE = Limit("range", 0.3, 50.0, "m", "the Ping360 ranges to 50 m (and samples no nearer than "
                       "200 samples of 2 us at 1500 m/s, 0.3 m)")
 PING360_SOUND_SPEED = Limit("speed of sound", SOUND_SPEED.lo, SOUND_SPEED.hi, "m/s", SOUND_SPEED.source)
+
+#: Bounds of a scanning sonar's beam (:class:`core.messages.SonarBeam`), whatever made it (the
+#: Ping360 codec, the simulator, a replayed file): :func:`check_sonar_beam`.
+BEAM_ANGLE = Limit("angle", -2.0 * math.pi, 2.0 * math.pi, "rad",
+                   "a head angle lies within one turn of the head's mark")
+BEAM_RANGES = Limit("ranges", 0.0, SONAR_MAX_RANGE_M, "m",
+                    "a beam's samples lie between the head and the greatest reach of any sonar served")
+BEAM_SAMPLES = Limit("samples", 1, PING360_SAMPLES.hi, "samples", PING360_SAMPLES.source)
+
+
+#: How far past the tick a beam's time may lie, s: a driver stamps a beam before it hands it on
+#: (the Ping360's: its arrival less the transfer and half the listening), on the clock the tick
+#: reads; the allowance is for a clock read a little apart, not for a beam from the future.
+BEAM_LEAD_S = 1.0
+
+
+def check_sonar_beam(beam: Any, record: str = "sonar beam", after_t: float = -math.inf,
+                     until_t: float = math.inf) -> None:
+    """Refuse a :class:`core.messages.SonarBeam` a scanning sonar cannot have sent, before
+    any work on it (the engine's intake, a replay: defence in depth behind
+    :func:`core.protocols.ping360.check_ping360`, which bounds the wire's fields): its time
+    finite, not before ``after_t`` (the last beam taken: a head's pings come in order) nor
+    after ``until_t`` (the tick's time and :data:`BEAM_LEAD_S`: one beam stamped in the future
+    would otherwise refuse every beam after it until that time), its
+    angle within a turn, its ranges a 1-D array of 1-1200 finite samples increasing within
+    ``[0, 200]`` m, its intensities uint8 of the same length, its speed of sound water's and
+    its gain setting the head's.
+
+    Parameters
+    ----------
+    beam : SonarBeam
+    record : str
+        What to call it in the message ("sonar beam at 12.30 s").
+    after_t, until_t : float
+        s; the last beam's time (``-inf``: none yet), the latest a beam may be stamped
+        (``inf``: not judged, as in a replay's reading of a file).
+
+    Raises
+    ------
+    OutOfBounds
+        Naming ``record``, the field, its value and the bound.
+    """
+    try:
+        t = float(beam.t)
+    except (TypeError, ValueError):
+        t = math.nan
+    if not math.isfinite(t):
+        raise OutOfBounds(f"{record}: t: {beam.t!r} is not a finite number of seconds")
+    if t < after_t:
+        raise OutOfBounds(f"{record}: t: {t:.6f} s is before the last beam's {after_t:.6f} s "
+                          f"(a head's pings come in order)")
+    if t > until_t:
+        raise OutOfBounds(f"{record}: t: {t:.6f} s is after the tick's {until_t - BEAM_LEAD_S:.6f} s "
+                          f"by more than {BEAM_LEAD_S:g} s (a beam is stamped before it is polled)")
+    check(BEAM_ANGLE, beam.angle, record)
+    r, v = beam.ranges, beam.intensities
+    if not isinstance(r, np.ndarray) or r.ndim != 1 or r.dtype.kind not in "iuf":
+        raise OutOfBounds(f"{record}: ranges: expected a 1-D array of numbers, got "
+                          f"{getattr(r, 'shape', type(r).__name__)} {getattr(r, 'dtype', '')}".rstrip())
+    check(BEAM_SAMPLES, r.shape[0], f"{record}: ranges")
+    if not isinstance(v, np.ndarray) or v.dtype != np.uint8 or v.shape != r.shape:
+        raise OutOfBounds(f"{record}: intensities: expected uint8 of shape {r.shape} to match "
+                          f"the ranges, got {getattr(v, 'shape', type(v).__name__)} "
+                          f"{getattr(v, 'dtype', '')}".rstrip())
+    if not _increasing_within(r, BEAM_RANGES):   # else which range, and why
+        check_all(BEAM_RANGES, r, record)
+        raise OutOfBounds(f"{record}: ranges: must increase with the sample (m)")
+    check(SOUND_SPEED, beam.speed_of_sound, record)
+    check(PING360_GAIN, beam.gain, record)
+
 
 # ------------------------------------------------------------------------------------------
 # Water Linked DVL A50 / A125 (docs/PROTOCOLS.md §7): Water Linked's DVL comparison table

@@ -101,8 +101,12 @@ def hardware_parts(link_file: str) -> CoreParts:
     link = HardwareLink(link_file)
     ident = link.linkfile.ident   # the link file's [ident]: the manoeuvre sized for the tank
     mount = link.linkfile.mount   # [mount]: sound speed, the head's range scale, offset, yaw
+    # an Oculus fired at [sonar] range_m: the core knows its range before the first frame (an
+    # x_d beyond its reach refused, core.control.check_reach); other heads' from their frames
+    sonar = link.linkfile.sonar
+    reach = {"sonar_range_m": sonar.range_m} if sonar is not None and sonar.kind == "oculus" else {}
     return CoreParts(link, EngineConfig(**({"ident": ident} if ident is not None else {}),
-                                        **({"mount": mount} if mount is not None else {})),
+                                        **({"mount": mount} if mount is not None else {}), **reach),
                      f"link {link_file}")
 
 

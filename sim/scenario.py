@@ -65,7 +65,7 @@ from typing import Any
 import numpy as np
 
 from core.control import (DEFAULT_STANDOFF_M, GAIN_BOUNDS, SETPOINT_BOUNDS, Gains, NominalModel,
-                          Setpoint, check_standoff)
+                          Setpoint, check_reach, check_standoff)
 from core.fossen import SONAR_LEVER_ARM, wrap
 from sim.world import HULL_HALF_AXIS_M, HULL_RADIUS_M
 from core.fields import Rule, as_table, keys_of, parse_table, setting, validate
@@ -721,6 +721,12 @@ def scenario_from_tables(data: dict, name: str, source: str) -> Scenario:
                    and not (k == "kind" and v == "imaging")}
     if "scan" in data:
         kw["scan"] = _table(source, "scan", data)
+    # the core refuses an x_d beyond the imaging sonar's reach: say so here, naming the key
+    reach_m = math.inf if data.get("sonar", {}).get("kind") == "ping360" else kw["sonar"]["range_m"]
+    try:
+        check_reach(sp.x_d, reach_m, "[sonar] range_m")
+    except ValueError as exc:
+        raise _located(source, "setpoint", exc) from None
     if "mount" in data:
         from core.mount import parse_mount
         base = None if source.startswith("built-in") else Path(source).parent
@@ -753,6 +759,8 @@ def scenario_from_tables(data: dict, name: str, source: str) -> Scenario:
                 else:
                     known = ", ".join(list(SETPOINT_BOUNDS) + list(GAIN_BOUNDS))
                     raise ValueError(f"{k}: unknown key; known: t_s, {known}")
+                if k == "x_d":
+                    check_reach(sp2.x_d, reach_m, "[sonar] range_m")
             except ValueError as exc:
                 raise _located(source, tbl, exc) from None
         items.append(ScheduleItem(t_s, vals))
@@ -972,8 +980,11 @@ def build(sc: Scenario, seed: int | None = None, fidelity: str = "image"):
     nominal = NominalModel.from_params(make_params(sc.model_params if sc.model_params is not None else base))
     if sc.model_error > 0:
         nominal = nominal.perturbed(sc.model_error, np.random.default_rng(ss_model))
+    # the core knows the imaging sonar's range as set (a link file's sonar too): x_d bounded
+    # by it (core.control.check_reach); a scanning head's range is the sector's it asks for
+    reach = {} if scanning else {"sonar_range_m": float(sc.sonar["range_m"])}
     cfg = EngineConfig(setpoint=sc.setpoint, gains=sc.gains, model=nominal,
-                       detector=DetectorConfig(min_range_m=0.8), **sc.modes,
+                       detector=DetectorConfig(min_range_m=0.8), **sc.modes, **reach,
                        **({"ident": sc.ident} if sc.ident is not None else {}),
                        **({"mount": sc.mount} if sc.mount is not None else {}),
                        **({"scan": sc.scan} if sc.scan is not None else {}))

@@ -22,9 +22,9 @@ from tools.replay import format_report, load_inputs, replay
 TOPIC = "/sonarservo/in/sonar"
 
 
-def _rewrite(src, dst, nth: int, changes: dict) -> float:
+def _rewrite(src, dst, nth: int, changes: dict, topic: str = TOPIC) -> float:
     """``src`` copied to ``dst`` by the mcap package's writer, the ``nth`` message of
-    :data:`TOPIC` (a JSON frame) with ``changes``; returns that frame's time."""
+    ``topic`` (a JSON frame or beam) with ``changes``; returns its time."""
     with open(src, "rb") as fh, open(dst, "wb") as out:
         reader = make_reader(fh)
         summary = reader.get_summary()
@@ -36,7 +36,7 @@ def _rewrite(src, dst, nth: int, changes: dict) -> float:
         n, t = 0, None
         for _schema, ch, m in reader.iter_messages(log_time_order=False):
             data = m.data
-            if ch.topic == TOPIC:
+            if ch.topic == topic:
                 if n == nth:
                     d = json.loads(data)
                     d.update(changes)
@@ -81,3 +81,31 @@ def test_a_copy_by_another_tool_with_its_frames_in_bounds_replays_exact(recorded
     _rewrite(recorded, copy, 5, {})
     inp = load_inputs(copy)
     assert not inp.damage and replay(inp)["exact"]
+
+
+BEAM_TOPIC = "/sonarservo/in/sonar_beam"
+
+
+@pytest.fixture(scope="module")
+def recorded_beams(tmp_path_factory):
+    path = tmp_path_factory.mktemp("beams") / "b2.mcap"
+    run_scenario(load_scenario("bluerov2-wall"), 1, 8.0, record=str(path), keep_series=False)
+    return path
+
+
+@pytest.mark.parametrize("changes, field", [({"angle": float("inf")}, "angle: inf"),
+                                            ({"angle": 1e300}, "angle: 1e+300"),
+                                            ({"t": float("nan")}, "t: nan")])
+def test_a_recorded_beam_out_of_bounds_is_skipped_and_named(recorded_beams, tmp_path, changes, field):
+    """(Session 18's review, finding 4: an infinite angle stopped the replay with "math
+    domain error", a NaN time with a traceback, an angle of 1e300 changed a fix unnamed.)"""
+    bad = tmp_path / "beam.mcap"
+    _rewrite(recorded_beams, bad, 40, changes, BEAM_TOPIC)
+    inp = load_inputs(bad)
+    assert sum(tk.samples_damaged for tk in inp.ticks) == 1
+    (line,) = [d for d in inp.damage if BEAM_TOPIC in d]
+    assert f"{BEAM_TOPIC}: {field}" in line and line.endswith(": skipped"), line
+    rep = replay(inp)   # (before: raised)
+    assert rep["samples_damaged"] == 1 and not rep["exact"]
+    assert f"  damaged: {line}" in format_report(rep)
+    assert replay(load_inputs(recorded_beams))["exact"]

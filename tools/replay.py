@@ -37,8 +37,9 @@ at every look), and anything on a frame the recorder dropped (the report says ho
 A damaged file (:mod:`core.recording.reader`) replays past its damage: a frame whose image
 does not decode (or a sample that does not), or a frame that decodes outside the bounds a
 sonar driver and the engine's detector hold every frame to (:func:`core.limits.
-check_sonar_frame`: a bin size, a range, bearings no sonar gives), is skipped, as a frame the
-sonar did not deliver would be, and named with the file, its time and what was wrong (for a
+check_sonar_frame`: a bin size, a range, bearings no sonar gives), or a scanning sonar's beam
+outside a head's (:func:`core.limits.check_sonar_beam`: a time or angle not finite, ranges of
+the wrong length), is skipped, as a frame the sonar did not deliver would be, and named with the file, its time and what was wrong (for a
 bound: the channel, the field, its value and the bound); the report counts them
 (``frames_damaged``, ``samples_damaged``) and lists every damaged part read past (``damage``).
 Ticks lost with a damaged chunk are left out of the comparison, which then pairs the rest by
@@ -63,7 +64,7 @@ from numba import njit
 from core.clock import warm_engine
 from core.engine.stretch import BREAK_HEALTH, quiet_tick_nb, stretch_enabled
 from core.jsonable import jsonable
-from core.limits import check_sonar_frame
+from core.limits import check_sonar_beam, check_sonar_frame
 from core.recording import codec
 from core.recording.base import EngineRecorder
 from core.recording import schemas as S
@@ -188,6 +189,8 @@ def _load_inputs(path: str | Path) -> Inputs:
                     if img is None:
                         raise ValueError("its image is not in the recording (lost with a damaged record)")
                     cur.samples.append(_bounded_frame(codec.frame_from_json(d, img), topic))
+                elif name == "SonarBeam":
+                    cur.samples.append(_bounded_beam(codec.sample_from_json(name, d), topic))
                 else:
                     cur.samples.append(codec.sample_from_json(name, d))
             except (ValueError, KeyError, TypeError, AttributeError) as exc:
@@ -254,6 +257,16 @@ def _bounded_frame(frame: Any, topic: str) -> Any:
     not decode is, not handed to an engine that would refuse it unseen by the report."""
     check_sonar_frame(frame, topic)
     return frame
+
+
+def _bounded_beam(beam: Any, topic: str) -> Any:
+    """A recorded scanning-sonar beam within the bounds of one a head can send
+    (:func:`core.limits.check_sonar_beam`: its time, angle, ranges, intensities, speed of
+    sound and gain; the order of the beams is the engine's to judge, as it did recording):
+    the beam, else :class:`core.limits.OutOfBounds`: skipped and named, as a frame outside
+    its bounds is (:func:`_bounded_frame`)."""
+    check_sonar_beam(beam, topic)
+    return beam
 
 
 def _why(exc: BaseException) -> str:

@@ -338,12 +338,14 @@ class Engine(ModeLadder, ControlLaws, Perception, LostWall, Evasion, Ident, Watc
                     frames = [s]
                 n_sonar += 1
             elif typ is SonarBeam:  # a scanning sonar's beam (core.engine.scanning)
+                n_sonar += 1
+                if not self._beam_bounded(t, s):
+                    continue   # (refused, named: nothing of it used)
                 self.sonar_beams += 1
                 if beams:
                     beams.append(s)
                 else:
                     beams = [s]
-                n_sonar += 1
             elif typ is AutopilotState:
                 self._autopilot = s
             elif typ is AutopilotText:  # the autopilot's STATUSTEXT: a refusal, a failsafe

@@ -9,7 +9,10 @@ from typing import Any
 
 import numpy as np
 
-from core.control import check_standoff
+import math
+
+from core.control import check_reach, check_standoff
+from core.limits import PING360_RANGE
 from core.validate import ParameterError
 from core.jsonable import jsonable
 from core.modes import ARM_FROM, DISARMED, FAILSAFE, IDENT, SEARCHING
@@ -214,6 +217,8 @@ class Commands:
         g = g.replace(**gain_changes) if gain_changes else g
         det = self.detector.config.replace(**det_changes) if det_changes else None
         check_standoff(sp.x_d, self.config.min_standoff_m)
+        if "x_d" in values:   # (an x_d in force is not judged again by a change of another key)
+            check_reach(sp.x_d, *self.sonar_range(det if det is not None else self.detector.config))
         if det is not None and det.min_range_m > self.config.min_standoff_m:
             raise ParameterError(f"min_range_m: {det.min_range_m:g} m is beyond the minimum "
                                  f"standoff {self.config.min_standoff_m:g} m")
@@ -236,6 +241,27 @@ class Commands:
             else:
                 applied[key] = getattr(self.detector.config, key)
         return applied
+
+    def sonar_range(self, det=None) -> tuple[float, str]:
+        """The sonar's range as the core knows it, m, and whence (``inf``, "": not known): the
+        least of the configured ``sonar_range_m``, the detector's ``max_range_m`` (``det``'s,
+        the settings about to be applied, else the detector's), the latest imaging frame's last
+        bin (``range_start + n_bins bin_m``, as the head was set) and, once a scanning sonar's
+        beams have come, a Ping360's rated range. What x_d is bounded by
+        (:func:`core.control.check_reach`)."""
+        det = det if det is not None else self.detector.config
+        known = []
+        if self.config.sonar_range_m is not None:
+            known.append((self.config.sonar_range_m, "as configured (sonar_range_m)"))
+        if det.max_range_m is not None:
+            known.append((det.max_range_m, "the detector's max_range_m"))
+        latest = self.latest_frame()
+        if latest is not None:
+            fr = latest[1]
+            known.append((fr.range_start + fr.image.shape[0] * fr.bin_m, "its latest frame's last bin"))
+        if self.sonar_beams:
+            known.append((PING360_RANGE.hi, "a Ping360's rated range"))
+        return min(known) if known else (math.inf, "")
 
     def _steers_on_fixes(self) -> bool:
         """Whether the mode in force steers on the sonar's fixes, so that a detector change

@@ -4,10 +4,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from core.control import (DEFAULT_STANDOFF_M, GAIN_BOUNDS, SETPOINT_BOUNDS, Gains, NominalModel,
-                          Setpoint, check_standoff)
+                          Setpoint, check_reach, check_standoff)
 from core.detect import DetectorConfig
 from core.detect.scan import ScanConfig
 from core.fossen import SONAR_LEVER_ARM
+from core.limits import SONAR_MAX_RANGE_M
 from core.fields import Rule, setting, validate
 from core.validate import ParameterError
 from core.manoeuvre import IdentPlan
@@ -77,12 +78,20 @@ def _standoff_outside_min_range(cfg: "EngineConfig", key) -> None:
                              f"{cfg.detector.min_range_m:g} m)")
 
 
+def _x_d_within_reach(cfg: "EngineConfig", key) -> None:
+    ranges = [r for r in (cfg.sonar_range_m, cfg.detector.max_range_m) if r is not None]
+    if ranges:
+        check_reach(cfg.setpoint.x_d, min(ranges), "sonar_range_m or detector max_range_m")
+
+
 #: EngineConfig's cross-field rules (core.fields): the standoff the sonar can see, and an x_d
-#: outside it.
+#: outside it and within the sonar's reach.
 ENGINE_RULES = (
     Rule("standoff seen", "min_standoff_m >= detector.min_range_m", _standoff_outside_min_range),
     Rule("x_d outside standoff", "setpoint x_d >= min_standoff_m",
          lambda cfg, key: check_standoff(cfg.setpoint.x_d, cfg.min_standoff_m)),
+    Rule("x_d within reach", "setpoint x_d <= 0.9 min(sonar_range_m, detector.max_range_m)",
+         _x_d_within_reach),
 )
 
 
@@ -153,6 +162,11 @@ class EngineConfig:
         just makes (run 105's had 20; a real corner's at the 2.5 m reach has 26-32 on the
         image path). A scanning sonar's sweep (its lines have 5-10 returns; its floor is
         ``scan.min_points``) is confirmed over sweeps by ``corner_seen_s`` alone.
+    sonar_range_m : float or None
+        The imaging sonar's range as set, m, in (0, 200]; an x_d beyond
+        ``core.control.SONAR_REACH_FRACTION`` of it is refused (:meth:`Engine.sonar_range`
+        also knows the range from the frames, the detector's ``max_range_m`` and a scanning
+        sonar's beams). None (default): from those alone.
     min_standoff_m : float
         TOO NEAR when the wall may be nearer than this (estimated x - 2 sigma_x), m, in
         [detector.min_range_m, 10] (default 1.0); an x_d below it is refused.
@@ -216,6 +230,10 @@ class EngineConfig:
         25, lo=0, hi=100000,
         doc="a second line sights a corner only with this many inliers (the detector's floor "
             "is min_inliers 20; a scanning sonar's sweep: corner_seen_s alone)")
+    sonar_range_m: float | None = setting(
+        None, lo=0.0, lo_open=True, hi=SONAR_MAX_RANGE_M, unit="m",
+        doc="the imaging sonar's range as set (an x_d beyond 0.9 of it is refused); none = "
+            "known from its frames")
     min_standoff_m: float = setting(
         DEFAULT_STANDOFF_M, lo=0.0, lo_open=True, hi=10.0, unit="m",
         doc="TOO NEAR when x - 2 sigma_x is below this; an x_d below it is refused")

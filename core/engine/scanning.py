@@ -41,6 +41,7 @@ from core.detect.scan import (GRAD, Odometry, Return, ScanPlan, ScanPlanner, bea
                               end_beams, first_return, nearest_edge, sweep_time_s)
 from core.fossen import wrap
 from core.fusion import BeamUpdater
+from core.limits import BEAM_LEAD_S, OutOfBounds, check_sonar_beam
 from core.modes import CORNER, FAILSAFE, SERVOING, TOO_NEAR, WALL_END
 from core.engine.config import COMPARISON_REJECTIONS, WALL_END_HYSTERESIS_M
 from core.engine.sweep import SweepTrace
@@ -61,6 +62,11 @@ class Scanning:
                                         s.beam_gate_chi2)
         #: Ping360 beams received, their first returns, per-beam updates applied, sweeps fitted
         self.sonar_beams = 0
+        #: beams refused at intake (core.limits.check_sonar_beam), the last beam taken's time
+        #: (s; a beam before it is refused), the last refusal's alert (every 10 s at most)
+        self.beams_refused = 0
+        self._last_beam_t = -math.inf
+        self._beam_alert_t = -math.inf
         self.beam_returns = 0
         self.sweeps = 0
         self.scan_plan: ScanPlan | None = None
@@ -123,6 +129,26 @@ class Scanning:
         for b in beams:
             self._on_beam(b)
         self._steer_head(t)
+
+    def _beam_bounded(self, t: float, b) -> bool:
+        """Whether beam ``b``, polled at tick ``t``, is one a scanning sonar can have sent
+        (:func:`core.limits.check_sonar_beam`: its time finite, in order and not after the tick
+        by more than ``BEAM_LEAD_S``, its angle within a turn, its ranges and intensities of
+        one length, finite, increasing, within reach):
+        else it is refused whole before any use, counted (``beams_refused``, telemetry
+        ``sonar_beams.refused``) and named in a warning, the first at once and then every 10 s
+        at most with the count, and the loop goes on (a driver bounds the wire's fields; this
+        holds whatever made the beam: the simulator, a replayed file, another driver)."""
+        try:
+            check_sonar_beam(b, "sonar beam", self._last_beam_t, t + BEAM_LEAD_S)
+        except OutOfBounds as exc:
+            self.beams_refused += 1
+            if t - self._beam_alert_t >= 10.0:
+                self._beam_alert_t = t
+                self._alert("warning", f"{exc}: refused ({self.beams_refused} so far)")
+            return False
+        self._last_beam_t = float(b.t)
+        return True
 
     def _on_beam(self, b) -> None:
         cfg = self.config.scan
@@ -284,7 +310,8 @@ class Scanning:
         """Telemetry ``sonar_beams``: beams, returns, per-beam updates, sweeps, the sector."""
         p = self.scan_plan
         bu = self.beam_updater
-        return {"received": self.sonar_beams, "returns": self.beam_returns, "sweeps": self.sweeps,
+        return {"received": self.sonar_beams, "refused": self.beams_refused,
+                "returns": self.beam_returns, "sweeps": self.sweeps,
                 "beam_updates": bu.applied, "beam_gated": bu.gated, "fix": self.config.scan.fix,
                 "used_for_detection": True,
                 "sector": None if p is None else {

@@ -62,6 +62,8 @@ ENGINE_STATE = (
     # and the head's direction, the dead reckoning of the de-skew, the per-beam update
     "scan_plan", "_sweep", "_sweep_dir", "_last_alpha", "_plan_sent_t", "odometry",
     "beam_updater", "beam_returns", "sweeps", "_gated_run",
+    # the beams refused at intake, the last beam taken's time, the last refusal's alert
+    "beams_refused", "_last_beam_t", "_beam_alert_t",
     # counters, the alerts list, the revert target (save_defaults changes it)
     "frame_id", "fixes_accepted", "fixes_rejected", "sonar_beams", "alerts", "_defaults",
     # the detector's last settings change (LOST WALL's reason names one made since the last fix)
@@ -402,7 +404,9 @@ def snapshot(engine: Any) -> EngineState:
 #: state added since version 3's first recordings, by part: what a recording without it
 #: restores (a state of its time: a false corner's confirmation and revert, session 15)
 ADDED_SINCE = {"engine": {"_corner_run": None, "_pre_turn": None, "_detector_change": None,
-                          "_end_hold": None, "_cut_watch": None, "_link_faults": ()},
+                          "_end_hold": None, "_cut_watch": None, "_link_faults": (),
+                          "beams_refused": 0, "_last_beam_t": -math.inf,
+                          "_beam_alert_t": -math.inf},
                "follower": {"integral_from": math.nan},
                "detector._gate": {"_gated": []},
                "fusion": {"_dvl_against_run": 0.0, "_dvl_against_t": 0.0,

@@ -1,0 +1,114 @@
+"""x_d bounded by the sonar's reach (safety review of session 18, finding 1).
+
+``SETPOINT_BOUNDS`` let x_d go to 30 m whatever the sonar saw. With x_d 25 and an 8 m sonar
+the vehicle backed off at full astern until the wall left the fan, then LOST WALL and TOO
+NEAR ("backing off to x_d 25 m") drove on dead reckoning: the tank circuit met its far wall
+(43 contacts at fix fidelity, 6 at image). Now an x_d beyond 0.9 of the sonar's range
+(``core.control.check_reach``) is refused, named, nothing applied, in every mode, in a
+schedule and a scenario: the range as configured (the simulator's ``[sonar] range_m``, a
+link's), the detector's ``max_range_m``, the latest frame's last bin, a Ping360's 50 m.
+Fix fidelity, a 0.1 m/s current into the wall, per tick and through the compiled quiet tick.
+"""
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+
+from core.control import SONAR_REACH_FRACTION
+from core.engine import Engine
+from core.modes import DISARMED, FAILSAFE, SERVOING
+from flights import Polled
+from sim.scenario import BUILTINS, ScenarioError, build, parse_scenario
+from test_nav_gates import CALM_CURRENT, fly
+
+
+def _set(key, value):
+    return {"op": "set", "key": key, "value": value}
+
+
+def _engine(sc=CALM_CURRENT, fidelity="fix", **cfg):
+    sim, link, config = build(sc, 1, fidelity)
+    return sim, link, Engine(Polled(link), dataclasses.replace(config, **cfg) if cfg else config)
+
+
+def test_the_reach_is_nine_tenths_of_the_sonars_8m():
+    *_, eng = _engine()
+    assert eng.sonar_range() == (8.0, "as configured (sonar_range_m)")
+    assert SONAR_REACH_FRACTION * 8.0 == pytest.approx(7.2)
+
+
+@pytest.mark.parametrize("quiet", [False, True])
+def test_x_d_25m_refused_mid_flight_in_a_current_and_7m_taken(quiet):
+    acks = []
+
+    def change(eng, samples):
+        if eng.t >= 30.0 and len(acks) == 0:
+            acks.append((str(eng.mode), eng.command(_set("x_d", 25.0)), eng.follower.setpoint.x_d))
+        elif eng.t >= 40.0 and len(acks) == 1:
+            acks.append((str(eng.mode), eng.command(_set("x_d", 7.2)), eng.follower.setpoint.x_d))
+        return samples
+
+    eng, sim, closest, _, ticks = fly(90.0, change, quiet=quiet)
+    (mode, ack, x_d), (_, ack2, _) = acks
+    assert mode == SERVOING and not ack["ok"], ack
+    assert ack["error"] == ("x_d: 25 m is beyond the sonar's usable reach 7.2 m (0.9 x its range "
+                            "8 m, as configured (sonar_range_m)): the wall would leave the fan")
+    assert x_d == 2.5   # nothing applied
+    assert ack2["ok"] and eng.follower.setpoint.x_d == 7.2
+    # the vehicle backs off to 7.2 m and keeps the wall in its fan: servoing to the end
+    assert eng.mode == SERVOING and not sim.contacts and closest > 1.5, (eng.mode, closest)
+    assert eng.fixes_accepted > 150
+    assert abs(eng.estimate.x - 7.2) < 0.5, eng.estimate.x
+
+
+@pytest.mark.parametrize("how", ["disarmed", "failsafe"])
+def test_x_d_beyond_the_reach_refused_disarmed_and_in_failsafe(how):
+    sim, link, eng = _engine()
+    if how == "failsafe":
+        assert eng.command({"op": "arm"})["ok"]
+        assert eng.command({"op": "stop"})["ok"]
+    assert eng.mode == (FAILSAFE if how == "failsafe" else DISARMED)
+    ack = eng.command(_set("x_d", 7.3))
+    assert not ack["ok"] and "beyond the sonar's usable reach 7.2 m" in ack["error"], ack
+    assert eng.follower.setpoint.x_d == 2.5
+
+
+def test_x_d_beyond_the_detectors_max_range_is_refused_with_the_rest_of_its_set():
+    sim, link, config = build(CALM_CURRENT, 1, "fix")
+    det = dataclasses.replace(config.detector, max_range_m=5.0)
+    eng = Engine(Polled(link), dataclasses.replace(config, detector=det))
+    kx = eng.follower.gains.kx
+    ack = eng.command({"op": "set", "values": {"kx": 0.5, "x_d": 4.6}})
+    assert not ack["ok"] and ack["error"].startswith(
+        "x_d: 4.6 m is beyond the sonar's usable reach 4.5 m (0.9 x its range 5 m, the "
+        "detector's max_range_m)"), ack
+    assert eng.follower.gains.kx == kx and eng.follower.setpoint.x_d == 2.5   # none applied
+    assert eng.command({"op": "set", "values": {"kx": 0.5, "x_d": 4.5}})["ok"]
+
+
+def test_the_reach_is_learnt_from_the_frames_when_no_range_is_configured():
+    """A core on hardware knows the head's range from its frames (image fidelity here, the
+    configured range taken away)."""
+    sim, link, eng = _engine(CALM_CURRENT, "image", sonar_range_m=None)
+    assert eng.sonar_range() == (float("inf"), "")
+    assert eng.command(_set("x_d", 25.0))["ok"]   # nothing known yet: only the 30 m bound
+    assert eng.command(_set("x_d", 2.5))["ok"]
+    while eng.latest_frame() is None:
+        link.advance(eng.config.period_s)
+        eng.tick()
+    reach, whence = eng.sonar_range()
+    assert whence == "its latest frame's last bin" and reach == pytest.approx(8.0, abs=0.03)
+    ack = eng.command(_set("x_d", 25.0))
+    assert not ack["ok"] and "its latest frame's last bin" in ack["error"], ack
+
+
+def test_a_scenario_or_schedule_beyond_the_reach_is_refused_at_load():
+    with pytest.raises(ScenarioError, match=r"\[setpoint\].*x_d: 7.5 m is beyond the sonar's "
+                                            r"usable reach 7.2 m"):
+        parse_scenario(BUILTINS["paper-calm"].replace("x_d = 2.5", "x_d = 7.5"), "reach", "test")
+    text = BUILTINS["tank-circuit"] + "\n[[schedule]]\nt_s = 30.0\nx_d = 25.0\n"
+    with pytest.raises(ScenarioError, match=r"schedule #\d+.*x_d: 25 m is beyond the sonar's "
+                                            r"usable reach"):
+        parse_scenario(text, "tank-xd25", "test")
+    parse_scenario(BUILTINS["tank-circuit"] + "\n[[schedule]]\nt_s = 30.0\nx_d = 7.0\n", "tank-xd7", "test")
