@@ -133,6 +133,9 @@ def vehicle_in_a_current(tmp_path):
     try:
         assert wait_for(lambda: all(not h.stale for h in hw.health().values()), 10.0), hw.health()
         th.start()
+        # the engine's kernels loaded (run_realtime's warm_engine) and ticking: under load that
+        # took seconds, eating into the spoof's window
+        assert wait_for(lambda: len(ticks) >= 10, 60.0), "the core did not start ticking"
         yield veh, hw, eng, ticks, lock, port
     finally:
         stop.set()
@@ -141,20 +144,53 @@ def vehicle_in_a_current(tmp_path):
         veh.close()
 
 
-def _spoof(conn, seconds: float) -> int:
+def _spoof(conn, seconds: float = math.inf, stop: threading.Event | None = None,
+           sent: list | None = None) -> int:
     """HEARTBEATs as the vehicle's (its sysid 1, compid 1 set on ``conn``), armed, disarmed,
-    armed ... at 6 Hz for ``seconds``; how many were sent."""
+    armed ... at 6 Hz for ``seconds`` or until ``stop`` is set; how many were sent (also
+    kept in ``sent[0]`` as they go)."""
     from core.drivers.mavlink import mavlink
     base = (mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED
             | mavlink.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED)
+    stop = stop or threading.Event()
+    sent = sent if sent is not None else [0]
     t_end, k = time.monotonic() + seconds, 0
-    while time.monotonic() < t_end:
+    while time.monotonic() < t_end and not stop.is_set():
         flag = mavlink.MAV_MODE_FLAG_SAFETY_ARMED if k % 2 == 0 else 0
         conn.mav.heartbeat_send(mavlink.MAV_TYPE_SUBMARINE, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
                                 base | flag, mavlink.SUB_MODE_MANUAL, mavlink.MAV_STATE_ACTIVE)
         k += 1
-        time.sleep(1 / 6)
+        sent[0] = k
+        stop.wait(1 / 6)
     return k
+
+
+def _spoof_while_ticking(conn, ticks, lock, *, min_ticks: int = 150, min_sent: int = 24,
+                         timeout_s: float = 60.0) -> list:
+    """Spoof (:func:`_spoof`) from a thread until the core has ticked ``min_ticks`` times and
+    ``min_sent`` spoofed heartbeats (half of them "armed") have gone out, and it has read one
+    as armed (FOREIGN_ARM_REASON; waited on, not a window of time); the ticks seen meanwhile."""
+    with lock:
+        k0 = len(ticks)
+    stop, sent = threading.Event(), [0]
+    th = threading.Thread(target=_spoof, args=(conn,), kwargs={"stop": stop, "sent": sent}, daemon=True)
+    th.start()
+
+    def enough() -> bool:
+        with lock:
+            seen = ticks[k0:]
+        return (len(seen) >= min_ticks and sent[0] >= min_sent
+                and any(r == FOREIGN_ARM_REASON for _, r, _ in seen))
+
+    try:
+        done = wait_for(enough, timeout_s)
+    finally:
+        stop.set()
+        th.join(2.0)
+    with lock:
+        seen = ticks[k0:]
+    assert done, (len(seen), sent[0], {(m, r) for m, r, _ in seen})
+    return seen
 
 
 def test_spoofed_armed_heartbeats_through_the_gcs_port_never_arm_the_core(vehicle_in_a_current):
@@ -169,27 +205,65 @@ def test_spoofed_armed_heartbeats_through_the_gcs_port_never_arm_the_core(vehicl
     try:
         assert spoof.wait_heartbeat(timeout=5) is not None  # the vehicle's: now it knows where to send
         n = _spoof(spoof, 2.0)
-        assert wait_for(lambda: veh.mav.own_dropped >= n - 1, 2.0), (veh.mav.own_dropped, n)
+        assert wait_for(lambda: veh.mav.own_dropped >= n - 1, 10.0), (veh.mav.own_dropped, n)
         with lock:
             seen = list(ticks)
-        assert all(m == DISARMED and not tau.any() for m, _, tau in seen)
+        assert all(not tau.any() for _, _, tau in seen)   # thrust first: a failure says both
+        assert all(m == DISARMED for m, _, _ in seen), {(m, r) for m, r, _ in seen}
         assert all(r != FOREIGN_ARM_REASON for _, r, _ in seen)   # none reached the core
-        with lock:
-            k0 = len(ticks)
-        _spoof(direct, 4.0)
-        with lock:
-            seen = ticks[k0:]
-        assert len(seen) > 100
-        assert all(m == DISARMED for m, _, _ in seen), {m for m, _, _ in seen}
-        assert all(not tau.any() for _, _, tau in seen)
+        # straight at the core's port until it has read the spoofed "armed" and ticked on
+        seen = _spoof_while_ticking(direct, ticks, lock)
+        assert all(not tau.any() for _, _, tau in seen), [tau for _, _, tau in seen if tau.any()][:3]
+        assert all(m == DISARMED for m, _, _ in seen), {(m, r) for m, r, _ in seen}
         # the spoofed "armed" reached the core and was refused, said so
-        assert any(r == FOREIGN_ARM_REASON for _, r, _ in seen)
         assert any(a["text"] == FOREIGN_ARM_REASON for a in eng.alerts)
         assert not veh.mav.armed and veh.mav.manual == NEUTRAL
         assert not veh.simulator.tau_command.any()
     finally:
         spoof.close()
         direct.close()
+
+
+@pytest.mark.parametrize("armed", [False, True], ids=["disarmed", "armed"])
+def test_hostile_datagrams_straight_at_the_cores_port_change_no_mode(vehicle_in_a_current, armed):
+    """Garbage, a frame cut short, a bad CRC, an unknown message id and another system's
+    "armed" heartbeat, each from a new sender, between the vehicle's stream, the vehicle in
+    the current: counted and alerted, never a "link error" FAILSAFE (one such datagram
+    arriving during a send latched it: the RuntimeError of pymavlink's udpin client set).
+    Disarmed: DISARMED at zero thrust throughout; armed: it keeps station against the
+    current, thrusting, in the mode it was in."""
+    from core.drivers.mavlink import LINK_DEVICE
+    from test_mavlink_link_errors import send_hostile
+    veh, hw, eng, ticks, lock, port = vehicle_in_a_current
+    ap = hw.autopilot
+    if armed:
+        assert eng.command({"op": "arm"})["ok"]
+        assert wait_for(lambda: eng.armed and np.any(eng.tau) and np.any(veh.mav.tau()), 10.0)
+    with lock:
+        k0 = len(ticks)
+    sent = send_hostile(veh.mav_port, rounds=5)
+    assert wait_for(lambda: ap.link_errors >= sent["errors"] and ap.ignored.get("foreign", 0) >= 5
+                    and ap.ignored.get("unknown", 0) >= 5, 10.0), (ap.link_errors, ap.ignored)
+    with lock:
+        k1 = len(ticks)
+    assert wait_for(lambda: len(ticks) >= k1 + 100, 30.0)   # two seconds of ticks after them
+    with lock:
+        seen = ticks[k0:]
+    modes = {(m, r) for m, r, _ in seen}
+    if armed:   # thrust all along, in its armed mode, the vehicle still armed by the core
+        assert sum(tau.any() for _, _, tau in seen) >= 0.9 * len(seen), modes
+        assert all(m in (SEARCHING, SERVOING) for m, _, _ in seen), modes
+        assert eng.armed and ap.armed and veh.mav.armed and np.any(veh.mav.tau())
+    else:
+        assert all(not tau.any() for _, _, tau in seen), modes
+        assert all(m == DISARMED for m, _, _ in seen), modes
+        assert not veh.mav.armed and not veh.simulator.tau_command.any()
+    assert not any(r.startswith("link error") for _, r in modes)
+    # counted where the console shows the link's health, alerted in words
+    links = eng.telemetry()["links"]
+    assert links["thrusters"]["decode_errors"] == ap.link_errors >= sent["errors"]
+    texts = [a["text"] for a in eng.alerts if a["text"].startswith(f"{LINK_DEVICE}: ")]
+    assert len(texts) == 1 and ("bad frame: " in texts[0] or "receive: " in texts[0]), texts
 
 
 def test_vehicle_armed_from_a_ground_station_leaves_the_core_disarmed_then_the_operator_arms(

@@ -61,9 +61,19 @@ def test_every_device_delivers_through_hardware_link_at_its_rate(veh):
         def at_rate(h):  # rates measured on the arrival stamps, over each tracker's window
             return all(h[name].rate_hz == pytest.approx(hz, rel=0.15) for name, hz in rates.items())
         assert wait_for(lambda: at_rate(hw.health()), 10.0), hw.health()
+        # no corrupt frame on any wire. The Keller's decode errors count its replies later than
+        # reply_timeout_s too (0.2 s: "no reply to 0x49 ...", a real-time pty under a CPU-heavy
+        # neighbour), which its driver counts apart (``timeouts``, each before its decode
+        # error): read after the snapshot, they bound what of its errors can be timeouts, and
+        # anything beyond them is a corrupt frame.
         h = hw.health()
+        timeouts = hw.devices["depth"].timeouts
         for name in rates:
-            assert h[name].connected and h[name].decode_errors == 0, (name, h[name])
+            assert h[name].connected, (name, h[name])
+            if name == "depth":
+                assert h[name].decode_errors <= timeouts, (h[name], timeouts)
+            else:
+                assert h[name].decode_errors == 0, (name, h[name])
         s = hw.poll()
         assert len({type(x).__name__ for x in s}) == 6  # DVL, gyro, depth, sonar, attitude, heartbeat
         assert all(a.t <= b.t for a, b in zip(s, s[1:]))  # merged in time order

@@ -21,6 +21,19 @@ with the reason as its health detail (``attitude``, ``autopilot_depth``, ``thrus
 message that fails to be handled is counted the same way; the reader goes on.
 SCALED_PRESSURE (the enclosure's barometer) is not read.
 
+One bad message never raises out of the link (:meth:`MavlinkAutopilot._read_loop`): a frame
+that is no message of this vehicle -- garbage, a frame cut at its datagram's end, a bad CRC
+or signature, a field pymavlink cannot decode, a message its handler fails on -- is a *link
+error*: counted as the thrusters' decode error, named in their health's detail ("3 link
+errors (last: ...)") and alerted as "autopilot link: ..." (the first at once, then at most
+one every ``REFUSAL_ALERT_S`` with the count). Another system's traffic (a ground station
+beside the core, whose heartbeat the vehicle routes here) and message ids the dialect lacks
+are no errors: ignored, counted and named in the detail (:data:`IGNORED_KINDS`). The socket
+failing is the transport's fault, counted the same way while the reader reads on: the
+heartbeat it stops is the engine's link fault. pymavlink's connection is not thread safe (a
+``udpin`` socket's receive adds each new sender to the set its send iterates): every
+datagram is received and parsed under the lock the senders hold (:func:`read_arrived`).
+
 Thrust scaling (documented, configurable per axis): with full-scale forces
 ``X_full, Y_full, Z_full`` (N) and ``N_full`` (N m), the force the vehicle produces at full
 stick *at pilot gain 1*, and the vehicle's joystick gain ``g`` (``JS_GAIN_DEFAULT``, read at
@@ -64,6 +77,7 @@ import select
 import threading
 import time
 from collections import deque
+from contextlib import nullcontext
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
@@ -73,11 +87,11 @@ import numpy as np
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from core.drivers import HealthTracker, LinkError
+from core.drivers import REFUSAL_ALERT_S, HealthTracker, LinkError
 from core.modes import MODE_CODES as _ENGINE_MODE_CODES
 from core.limits import ARDUSUB_YAW_RATE, BAR30_PRESSURE, OutOfBounds, check
-from core.messages import (AttitudeSample, AutopilotState, AutopilotText, DepthSample, GyroSample,
-                           LinkHealth, WallStatus)
+from core.messages import (AttitudeSample, AutopilotState, AutopilotText, DepthSample, DeviceRefusal,
+                           GyroSample, LinkHealth, WallStatus)
 from core.validate import bounded, positive
 
 #: The dialect both ends speak: ArduPilot's, MAVLink 2 framing (docs/PROTOCOLS.md §5.1).
@@ -117,6 +131,19 @@ DEPTH_BOUNDS_M = (-10.0, 11000.0)
 #: it (joystick.cpp, 0.1-1), JS_THR_GAIN's @Range (0.5-4), a MAVLink system id (1-255).
 PARAM_BOUNDS = {"JS_GAIN_DEFAULT": (0.1, 1.0), "JS_THR_GAIN": (0.5, 4.0), "SYSID_MYGCS": (1.0, 255.0),
                 "MAV_GCS_SYSID": (1.0, 255.0)}
+#: The device name of the autopilot link's refusals in the operator's alerts (a
+#: :class:`core.messages.DeviceRefusal`: "autopilot link: ..."; not "autopilot:", the prefix of
+#: the vehicle's own STATUSTEXT).
+LINK_DEVICE = "autopilot link"
+#: A ``udpin`` socket sends to every address that has sent to it (pymavlink's client set): a
+#: sender silent this long is dropped from it, s (the last one always kept). Without it each
+#: spoofed source port would be sent every MANUAL_CONTROL for ever, the send slowing with
+#: their number; the vehicle streams at 10 Hz, and its heartbeat is lost after 3 s anyway.
+UDP_PEER_TIMEOUT_S = 10.0
+#: The kinds of traffic the driver ignores without counting it an error (module docstring),
+#: as its health's detail names them.
+IGNORED_KINDS = {"foreign": "from other systems", "unknown": "of message ids not in the dialect"}
+
 #: ArduSub flight modes, custom_mode -> name, from the dialect's SUB_MODE enum
 #: (``SUB_MODE_MANUAL`` = 19 -> "MANUAL").
 ARDUSUB_MODES = {code: e.name.removeprefix("SUB_MODE_") for code, e in mavlink.enums["SUB_MODE"].items()
@@ -203,7 +230,8 @@ def mavlink2_connection(url: str, **kw) -> mavutil.mavfile:
     return conn
 
 
-def read_arrived(conn: mavutil.mavfile, most: int = 200) -> tuple[list, list[str]]:
+def read_arrived(conn: mavutil.mavfile, most: int = 200,
+                 lock: threading.Lock | None = None) -> tuple[list, list[str]]:
     """What has arrived on ``conn``, without waiting: ``(messages, refusals)``.
 
     On UDP each datagram is framed on its own, since MAVLink over UDP carries whole frames: a
@@ -212,12 +240,26 @@ def read_arrived(conn: mavutil.mavfile, most: int = 200) -> tuple[list, list[str
     frame whose length byte says 250 eats the next 250 bytes of good traffic). A stream
     (serial, TCP) is parsed as one, as it must be. At most ``most`` reads (datagrams on UDP).
 
+    Everything done here to bytes that came off the wire -- pymavlink's framing, CRC,
+    signature and field decoding, and its per-message bookkeeping (``post_message``: the
+    sequence counts, the per-system state) -- is untrusted input: whatever it raises is that
+    frame's refusal, never the caller's exception. The socket's own errors (``OSError``) are
+    the transport's and do propagate on UDP (:meth:`MavlinkAutopilot._read_loop` counts
+    them); a stream's are refusals, as before.
+
     Parameters
     ----------
     conn : mavutil.mavfile
         An open pymavlink connection (signing, if set up, is checked by its parser).
     most : int
         The most datagrams (or, on a stream, messages) read in one call.
+    lock : threading.Lock or None
+        Held around each datagram's receive, parse and bookkeeping (UDP): the lock the
+        connection's senders hold. pymavlink's connection is not thread safe: a ``udpin``
+        socket's ``recv`` adds a new sender's address to the set its ``write`` iterates (a
+        spoofer's first datagram during a send raised "Set changed size during iteration"
+        out of ``send_tau``: FAILSAFE from one foreign datagram), and the parser and the
+        sender share the signing state.
 
     Returns
     -------
@@ -241,23 +283,43 @@ def read_arrived(conn: mavutil.mavfile, most: int = 200) -> tuple[list, list[str
                 break
             msgs.append(msg)
             continue
-        conn.pre_message()
-        data = conn.recv()
-        if not data:
-            break
-        got: list = []
-        try:
-            got = conn.mav.parse_buffer(data) or []
-        except Exception as e:  # noqa: BLE001 - rejected signature, bad frame
-            refusals.append(f"{type(e).__name__}: {e}")
-        left = conn.mav.buf_len()
-        if left > 0:
-            refusals.append(f"a frame cut at its datagram's end ({left} of {len(data)} bytes)")
-            _reset_parser(conn.mav)
-        for msg in got:
-            conn.post_message(msg)
-        msgs.extend(got)
+        with lock or nullcontext():
+            if not _read_datagram(conn, msgs, refusals):
+                break
     return msgs, refusals
+
+
+def _read_datagram(conn: mavutil.mavudp, msgs: list, refusals: list[str]) -> bool:
+    """One UDP datagram read, parsed and posted (:func:`read_arrived`); False when none was
+    waiting. Its messages go to ``msgs``, its refusals' reasons to ``refusals``."""
+    conn.pre_message()
+    data = conn.recv()
+    if not data:
+        return False
+    got: list = []
+    try:
+        got = conn.mav.parse_buffer(data) or []
+    except Exception as e:  # noqa: BLE001 - untrusted bytes: rejected signature, bad frame
+        refusals.append(f"{type(e).__name__}: {e}")
+    left = conn.mav.buf_len()
+    if left > 0:
+        refusals.append(f"a frame cut at its datagram's end ({left} of {len(data)} bytes)")
+        _reset_parser(conn.mav)
+    for msg in got:
+        try:
+            conn.post_message(msg)
+        except Exception as e:  # noqa: BLE001 - untrusted fields in pymavlink's bookkeeping
+            refusals.append(f"{_msg_type(msg)} not taken by pymavlink: {type(e).__name__}: {e}")
+            continue
+        msgs.append(msg)
+    return True
+
+
+def _msg_type(msg) -> str:
+    try:
+        return str(msg.get_type())
+    except Exception:  # noqa: BLE001 - a message that cannot even name itself
+        return "a message"
 
 
 def _reset_parser(mav) -> None:
@@ -407,7 +469,8 @@ class MavlinkAutopilot:
         self.p_atm_pa = float(p_atm_bar) * 1e5
         try:
             self._conn = mavlink2_connection(url, baud=baud, source_system=sysid,
-                                             source_component=compid, autoreconnect=True)
+                                             source_component=compid, autoreconnect=True,
+                                             udp_timeout=UDP_PEER_TIMEOUT_S)
         except OSError as e:  # a host that does not resolve, a device that is not there
             raise OpenError(url, open_reason(url, e)) from None
         if signing_key is not None:
@@ -444,6 +507,17 @@ class MavlinkAutopilot:
         self._reported_alerts: deque = deque(maxlen=64)
         self.reports_sent = 0
         self.hb = HealthTracker("thrusters", stale_s=heartbeat_timeout_s)
+        #: frames and messages refused on the link (:meth:`_link_refused`), its transport's
+        #: errors, and the last one's reason; the thrusters' health counts them as its
+        #: decode errors and its detail names the last
+        self.link_errors = 0
+        self.link_error_text = ""
+        self._link_alert_t = -math.inf
+        self._link_unalerted = 0
+        #: traffic ignored as no error (:data:`IGNORED_KINDS`): kind -> count, and the last
+        #: one of each ("sysid 7 compid 1 HEARTBEAT", "message id 4242")
+        self.ignored: dict[str, int] = {}
+        self.ignored_last: dict[str, str] = {}
         self.att = HealthTracker("attitude", stale_s=1.0)
         self.press = HealthTracker("autopilot_depth", stale_s=1.0)
         #: ATTITUDE's yawspeed as a gyro (the core's yaw rate when the link file has no [gyro])
@@ -548,6 +622,9 @@ class MavlinkAutopilot:
             detail += "; control loop silent: heartbeat stopped"
         if self.param_refused:
             detail += f"; {self.param_refused}"
+        ltxt = self.link_text()
+        if ltxt:
+            detail += f"; {ltxt}"
         if hb.detail and not self.vehicle_seen:
             detail = hb.detail
         hb = LinkHealth(hb.name, hb.rate_hz, hb.age_s, hb.decode_errors, hb.stale,
@@ -803,48 +880,133 @@ class MavlinkAutopilot:
                     self._request_rates(now)
             except OSError as e:  # no peer yet on udpin, port gone: keep trying
                 self.hb.note(f"send failed: {e}")
+            except Exception as e:  # noqa: BLE001 - this writer's defect: loud, never fatal
+                # (as the reader's, :meth:`_read_loop`: a writer that died would silence the
+                # GCS heartbeat and MANUAL_CONTROL with nothing saying why)
+                self._link_refused(f"writer failed: {type(e).__name__}: {e}")
             due = min(self._last_hb_sent + self.heartbeat_period,
                       self._last_manual_sent + self.manual_period * 0.95)
             self._stop.wait(min(0.05, max(0.001, due - self.clock())))
 
     def _read_loop(self) -> None:
+        """The reader thread: every message that arrives to :meth:`_read_one`, every frame
+        refused counted (:meth:`_link_refused`). It never ends before :meth:`close`:
+
+        - bytes that do not make a message of this vehicle (garbage, a cut frame, a bad CRC
+          or signature, a field pymavlink cannot decode, a handler failing on one message)
+          are refused one by one (:func:`read_arrived`, :meth:`_read_one`);
+        - the socket failing (``OSError``) is the transport's fault: counted, and the loop
+          waits a little and reads on; while it lasts no heartbeat arrives, so the engine
+          sees the link's fault (heartbeat lost: neutral thrust, counted over
+          ``LINK_FAULT_WINDOW_S``), never a "link error" at once;
+        - anything else raised here is a defect of this reader, not of the input: it is
+          counted and alerted the same way, with its type, so it is loud in the thrusters'
+          health and the operator's alerts -- a reader thread that died instead would be
+          silent, and the vehicle's heartbeat would look lost for good.
+        """
         udp = isinstance(self._conn, mavutil.mavudp)
         while not self._stop.is_set():
-            if udp:  # each datagram framed on its own (read_arrived)
-                try:
-                    ready, _, _ = select.select([self._conn.fd], [], [], 0.1)
-                except (OSError, ValueError):
-                    ready = []
-                if not ready:
-                    continue
-                msgs, refusals = read_arrived(self._conn)
-                for why in refusals:
-                    self.hb.add_errors(1, f"receive: {why}")
-                for msg in msgs:
-                    self._read_one(msg)
-                continue
             try:
-                msg = self._conn.recv_match(blocking=True, timeout=0.1)
-            except Exception as e:  # noqa: BLE001 - bad frames, signature failures
-                self.hb.add_errors(1, f"receive: {e}")
-                continue
-            if msg is not None:
-                self._read_one(msg)
+                if udp:  # each datagram framed on its own (read_arrived)
+                    self._read_udp()
+                    continue
+                try:
+                    msg = self._conn.recv_match(blocking=True, timeout=0.1)
+                except OSError:
+                    raise
+                except Exception as e:  # noqa: BLE001 - bad frames, signature failures
+                    self._link_refused(f"receive: {type(e).__name__}: {e}")
+                    continue
+                if msg is not None:
+                    self._read_one(msg)
+            except OSError as e:   # the transport: counted, read on (module docstring)
+                self._link_refused(f"receive failed: {os.strerror(e.errno) if e.errno else e}")
+                self._stop.wait(0.05)
+            except Exception as e:  # noqa: BLE001 - this reader's defect: loud, never fatal
+                self._link_refused(f"reader failed: {type(e).__name__}: {e}")
+                self._stop.wait(0.05)
+
+    def _read_udp(self) -> None:
+        """What arrived on the UDP socket within 0.1 s, read under the connection's lock
+        (:func:`read_arrived`: pymavlink's connection is not thread safe)."""
+        try:
+            ready, _, _ = select.select([self._conn.fd], [], [], 0.1)
+        except (OSError, ValueError):
+            ready = []
+        if not ready:
+            return
+        msgs, refusals = read_arrived(self._conn, lock=self._send_lock)
+        for why in refusals:
+            self._link_refused(f"receive: {why}")
+        for msg in msgs:
+            self._read_one(msg)
 
     def _read_one(self, msg) -> None:
-        """One received message: a bad frame counted, another system's ignored, the
-        vehicle's taken (:meth:`_take`), a failure counted and gone past."""
+        """One received message: a bad frame refused (:meth:`_link_refused`), another system's
+        or an unknown message id ignored and counted (:meth:`_ignore`), the vehicle's taken
+        (:meth:`_take`), a failure refused and gone past."""
         t = self.clock()
         mtype = msg.get_type()
         if mtype == "BAD_DATA":
-            self.hb.add_errors(1, f"bad frame: {getattr(msg, 'reason', '')}")
+            self._link_refused(f"bad frame: {getattr(msg, 'reason', '')}", t)
             return
-        if msg.get_srcSystem() != self.target_system:
+        if mtype.startswith("UNKNOWN_"):
+            # pymavlink's MAVLink_unknown: no CRC extra to check it with, no signature checked,
+            # not even its header read (its sysid is none)
+            self._ignore("unknown", f"message id {mtype.removeprefix('UNKNOWN_')}")
+            return
+        src = msg.get_srcSystem()
+        if src != self.target_system:
+            self._ignore("foreign", f"sysid {src} compid {msg.get_srcComponent()} {mtype}")
             return
         try:
             self._take(msg, mtype, t)
         except Exception as e:  # noqa: BLE001 - one message, never the reader thread
-            self.hb.add_errors(1, f"{mtype} not handled: {type(e).__name__}: {e}")
+            self._link_refused(f"{mtype} not handled: {type(e).__name__}: {e}", t)
+
+    def _link_refused(self, why: str, t: float | None = None) -> None:
+        """A frame or message refused on the link, or its transport failing (``why``, one
+        line): counted as the thrusters' decode error with ``why`` as the last link error
+        (their health's detail), and handed on as a :class:`DeviceRefusal` for the
+        operator's alerts -- the first at once, then at most one every
+        :data:`core.drivers.REFUSAL_ALERT_S` with the count since the last (thread safe).
+        Never raises: one bad message must not latch a FAILSAFE."""
+        t = self.clock() if t is None else t
+        self.hb.add_errors(1, why)
+        with self._state_lock:
+            self.link_errors += 1
+            self.link_error_text = why
+            self._link_unalerted += 1
+            if t - self._link_alert_t < REFUSAL_ALERT_S:
+                return
+            n, self._link_unalerted = self._link_unalerted, 0
+            self._link_alert_t = t
+            more = f" ({n} refused since the last alert)" if n > 1 else ""
+            self._samples.append(DeviceRefusal(t, LINK_DEVICE, f"{why}{more}"))
+
+    def _ignore(self, kind: str, what: str) -> None:
+        """Traffic that is no error and not this driver's (:data:`IGNORED_KINDS`): another
+        system's (a ground station beside the core: the vehicle routes its heartbeat here),
+        a message id the dialect does not have (newer firmware's): counted and the last
+        named in the health's detail, not alerted."""
+        with self._state_lock:
+            self.ignored[kind] = self.ignored.get(kind, 0) + 1
+            self.ignored_last[kind] = what
+
+    def link_text(self) -> str:
+        """The link's refusals and ignored traffic, for the thrusters' health ("" when none):
+        "2 link errors (last: bad frame: invalid MAVLink CRC ...); ignored: 5 from other
+        systems (last: sysid 7 compid 1 HEARTBEAT)"."""
+        with self._state_lock:
+            parts = []
+            if self.link_errors:
+                parts.append(f"{self.link_errors} link error{'s' if self.link_errors > 1 else ''} "
+                             f"(last: {self.link_error_text})")
+            ign = [f"{self.ignored[k]} {words} (last: {self.ignored_last[k]})"
+                   for k, words in IGNORED_KINDS.items() if k in self.ignored]
+            if ign:
+                parts.append("ignored: " + ", ".join(ign))
+        return "; ".join(parts)
 
     def _take(self, msg, mtype: str, t: float) -> None:
         """One message from the vehicle, bounded by physics before it is used (module docstring)."""
