@@ -452,6 +452,8 @@ def _run(engine: Any, link: Any, kits: _Kits, n: int, period: float,
                 hk = (health_kit() if health_kit is not None
                       and (tap is None or tap.health_quiet())
                       and engine.health_in_kit() else NO_HEALTH)
+            if tap is not None:   # (the tap's block from where its kept ticks end: StretchTap.ticks)
+                taps = tap.arrays
             if loop is not None:
                 loop(sk, ek, rows, bound - done, tau, rec, sp, recs[done:], out, taps, m0, hk)
             else:

@@ -989,6 +989,12 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
                         poll = None
                     poll = self._poll_entry(*entry)
                     continue
+                if kind == 7:   # a stretch's loop call's ticks (StretchTap.ticks): after
+                    if poll is not None:   # the poll before them (alone)
+                        self._ring_poll(poll)
+                        poll = None
+                    entry[0].write(*entry[1:])
+                    continue
                 if kind == 4:   # a fix, through the pipe after the poll before it (alone)
                     if poll is not None:
                         self._ring_poll(poll)

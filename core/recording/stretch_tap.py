@@ -308,7 +308,13 @@ class StretchTap:
 
     def __init__(self, recorder, ticks: int, rows_per_tick: int, ring_bytes: int) -> None:
         self.rec = recorder
-        self.arrays = new_tap(ticks, rows_per_tick, live=recorder._live)
+        # room for two loop calls' ticks: a call's kept while the next one runs (:meth:`ticks`)
+        self._full = new_tap(2 * ticks, rows_per_tick, live=recorder._live)
+        self._cap, self._cap_rows = 2 * ticks, 2 * ticks * rows_per_tick
+        self._per_call, self._per_call_rows = ticks, ticks * rows_per_tick
+        self._at = self._rat = 0     # where the next loop call's ticks and rows go in the block
+        self._held = 0               # the loop calls kept in the recorder's list, not yet written
+        self.arrays = self._full
         self._mem = np.frombuffer(recorder._ring, dtype=np.float64)
         self._keys: dict = {}      # a kinds' key -> (its classes' name, the fields' count)
         self._out = np.zeros(4, dtype=np.int64)
@@ -316,7 +322,10 @@ class StretchTap:
         self._ring_bytes = ring_bytes   # (the ring's size, core.recording.process.RING_BYTES)
 
     def close(self) -> None:
-        """The tap done (the run's end): the ring's view let go (the recorder closes it)."""
+        """The tap done (the run's end): what it keeps written into the ring (the recorder's
+        list: :meth:`write`), the ring's view let go (the recorder closes it)."""
+        if self._held and self._mem is not None:
+            self.rec._write_ring()
         self._mem = None
 
     def _key(self, key: float) -> tuple | None:
@@ -358,17 +367,43 @@ class StretchTap:
             rec._filling = None
 
     def ticks(self, j: int, mode: str, armed: bool, bare_first: bool = False) -> None:
-        """The stretch's ``j`` ticks kept by :func:`tap_tick_nb` into the ring after what the
-        recorder holds (its list written first), as the per-tick path's polls and ticks; the
-        child told when the recorder's hand-over is due (``HAND_OVER_TICKS``, ``HAND_OVER_S``).
+        """The ``j`` ticks the driver's loop call just kept (:func:`tap_tick_nb`, in
+        :attr:`arrays`) kept in the recorder's list as one entry, in their place after what it
+        holds (a Python tick's poll, record and fix), written into the ring with them at the
+        hand-over (:meth:`write`, from ``ProcessRecorder._write_ring``: the held entries written
+        a batch at a time, warm, rather than at every stretch's end); the next call's ticks go
+        after them in the block (:attr:`arrays` moved on; back to its start once all are
+        written, or written now when the block has no room for another call's). The child
+        told when the recorder's hand-over is due (``HAND_OVER_TICKS``, ``HAND_OVER_S``).
         ``mode``: the engine's (a stretch changes none); ``armed``: the link's;
         ``bare_first``: the first tick is one gone on with after its event, its poll
         recorded then (:meth:`poll`): that tick's record alone."""
         rec = self.rec
         if rec._stopped:   # (as _write_ring counts them: a poll and a tick each)
             rec._dropped_loop += 2 * j
+        else:
+            rec._pend.append((self, self._at, j, self._rat, mode, armed, bare_first))
+            self._held += 1
+            self._at += j
+            self._rat += int(self._full[2][1])   # (the call's rows: tap_tick_nb's count)
+            if self._at + self._per_call > self._cap or self._rat + self._per_call_rows > self._cap_rows:
+                rec._write_ring()
+            if rec.hand_over_due(j):
+                rec._hand_over()
+        if self._held == 0 or rec._stopped:   # (all written: the block's start again)
+            self._at = self._rat = 0
+        block, trows, state, live = self._full
+        self.arrays = (block[self._at:], trows[self._rat:], state, live)
+
+    def write(self, at: int, j: int, rat: int, mode: str, armed: bool, bare_first: bool) -> None:
+        """A loop call's ``j`` ticks kept by :meth:`ticks` (from tick ``at`` and row ``rat`` of
+        the block) into the ring, as the per-tick path's polls and ticks
+        (:func:`ring_rows_nb`); called by ``ProcessRecorder._write_ring`` in the entry's place."""
+        rec = self.rec
+        self._held -= 1
+        if rec._stopped:   # (as _write_ring counts them: a poll and a tick each)
+            rec._dropped_loop += 2 * j
             return
-        self._after_held()
         names = rec._names
         m = names.get(mode)
         if m is None:
@@ -376,7 +411,7 @@ class StretchTap:
         ek = names.get(ERROR_KEYS)
         if ek is None:
             ek = rec._name(ERROR_KEYS)
-        block, trows = self.arrays[:2]
+        block, trows = self._full[0][at:at + j], self._full[1][rat:]
         out, mem = self._out, self._mem
         a = 1.0 if armed else 0.0
         i, bare = 0, bare_first
@@ -395,12 +430,10 @@ class StretchTap:
                 # a poll the ring's key cannot say: the per-tick tap's way (a key not yet in
                 # the table is named by _key and the call goes on with it)
                 r = block[i]
-                at, n = int(r[T_AT]), int(r[T_M])
-                rec._pend.append((samples_of_rows(trows[at:at + n], n), armed, float(r[T_T])))
+                ra, n = int(r[T_AT]), int(r[T_M])
+                rec._pend.append((samples_of_rows(trows[ra:ra + n], n), armed, float(r[T_T])))
                 rec._write_ring()
                 bare = True
-        if rec.hand_over_due(j):
-            rec._hand_over()
 
     def poll(self, rows: np.ndarray, m: int, ek: tuple, armed: bool) -> None:
         """The poll of a tick the engine's kit broke (its rows ``rows[:m]``, its time the
