@@ -29,6 +29,12 @@ of its side (the tap, the engine's hook, the ring's rows and pixels, the pipe's 
 no child working beside it: the loop's own cost, apart from what the child's work costs it
 (the cores and caches shared, the waits), and the wall's.
 
+``--hook-cpu`` adds, per recorded run, the loop thread's CPU time spent inside the recorder's
+entry points (:data:`HOOKS`: the engine's calls, the link tap's, the stretch tap's, the set-up
+and the close; the outermost call timed, what it calls counted in it): what recording costs the
+loop by its own code, apart from the rest of the loop's time, which the load and the caches
+shared move by more than that (+-10 % of a run at a load of 5 on 2 cores).
+
 ``--compare-tree DIR`` runs the pairs in fresh processes, one pair at a time, this tree's and
 DIR's (another checkout: its ``core`` and ``sim``, this script) alternated, so that both see
 the same minutes; reported per tree as above, and the median of this tree's paired loop ratio
@@ -88,6 +94,50 @@ struct.pack_into("<q", mm, 0, 1 << 62)
 while fin.read(1 << 20):
     pass
 """
+
+
+#: the recorder's entry points the loop thread calls (``--hook-cpu``): (class, method names)
+HOOKS = (("ProcessRecorder", ("__init__", "attach", "write", "write_tick", "write_fix", "health",
+                              "health_quiet", "inputs", "stretch_tap", "stretch_tap_done", "close")),
+         ("_Tap", ("poll", "health_ok")),
+         ("StretchTap", ("ticks", "poll", "health_quiet")))
+
+
+def _hook_cpu() -> tuple:
+    """The recorder's entry points (:data:`HOOKS`) timed on the calling thread's CPU clock, the
+    outermost call only. Returns the accumulator ({name: [s, calls]}, cleared by the caller)
+    and the undo."""
+    from core.recording import stretch_tap as ST
+    acc: dict = {}
+    depth = [0]
+    tt = time.thread_time
+    undo = []
+    for cls_name, names in HOOKS:
+        cls = getattr(P, cls_name, None) or getattr(ST, cls_name)
+        for name in names:
+            f = cls.__dict__.get(name)
+            if f is None:
+                continue
+
+            def timed(*a, _f=f, _k=f"{cls_name}.{name}", **kw):
+                if depth[0]:
+                    return _f(*a, **kw)
+                depth[0] = 1
+                t0 = tt()
+                try:
+                    return _f(*a, **kw)
+                finally:
+                    got = acc.setdefault(_k, [0.0, 0])
+                    got[0] += tt() - t0
+                    got[1] += 1
+                    depth[0] = 0
+            setattr(cls, name, timed)
+            undo.append((cls, name, f))
+
+    def restore():
+        for cls, name, f in undo:
+            setattr(cls, name, f)
+    return acc, restore
 
 
 def _idle_child():
@@ -278,6 +328,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--split", action="store_true", help="also runs recorded without the hand-over")
     ap.add_argument("--idle-child", action="store_true",
                     help="also runs recorded with a child that writes nothing (the loop's side alone)")
+    ap.add_argument("--hook-cpu", action="store_true",
+                    help="also the loop's CPU inside the recorder's entry points, per recorded run")
     ap.add_argument("--compare-tree", metavar="DIR", help="also DIR's tree, pairs alternated in fresh processes")
     ap.add_argument("--process", action="store_true",
                     help="whole `sonarservo run` processes instead, unrecorded and recorded alternated")
@@ -308,6 +360,8 @@ def main(argv: list[str] | None = None) -> int:
     modes = ("off", *(("hooks",) if args.split else ()), *(("idle",) if args.idle_child else ()), "on")
     size = 0
     res: dict[str, list] = {m: [] for m in modes}
+    hooks: dict[str, list] = {m: [] for m in modes}
+    acc, unhook = _hook_cpu() if args.hook_cpu else ({}, lambda: None)
     for r in range(args.repeats):
         for mode in (modes if r % 2 == 0 else modes[::-1]):
             undo = (_without_hand_over() if mode == "hooks" else _idle_child() if mode == "idle"
@@ -315,6 +369,7 @@ def main(argv: list[str] | None = None) -> int:
             try:
                 if mode in ("idle", "hooks"):   # (a file its own: the idle child leaves it unfinished)
                     idle_path = os.path.join(tempfile.mkdtemp(prefix="bench-record-"), "idle.mcap")
+                acc.clear()
                 w0, c0 = time.perf_counter(), time.thread_time()
                 run_scenario(sc, args.seed, args.duration, keep_series=False,
                              record=None if mode == "off" else path if mode == "on" else idle_path)
@@ -326,14 +381,37 @@ def main(argv: list[str] | None = None) -> int:
             if mode == "on":
                 size = os.path.getsize(path)
             res[mode].append((wall, cpu, child, waits))
+            hooks[mode].append({k: tuple(v) for k, v in acc.items()})
             print(f"repeat {r} {mode:>5}: wall {wall:.3f} s, loop CPU {cpu:.3f} s"
                   + (f", recorder process CPU {child:.3f} s, the loop waited for the ring's room "
                      f"{getattr(made[-1], 'ring_waits', '-')} times" if mode != "off" else ""), flush=True)
+    unhook()
     if args.json:
         print(json.dumps({"res": res, "load": os.getloadavg()[0], "bytes": size}))
         return 0
     report(res, args.duration, args.seed, args.repeats, size)
+    if args.hook_cpu:
+        report_hooks(res, hooks, args.duration)
     return 0
+
+
+def report_hooks(res: dict, hooks: dict, d: float) -> None:
+    """``--hook-cpu``: per recorded mode, the loop's CPU inside the recorder's entry points, the
+    median over the runs, in all and as a share of the unrecorded run's loop CPU (paired), and
+    the entry points by their medians."""
+    med = statistics.median
+    for mode, runs in hooks.items():
+        if mode == "off" or not runs:
+            continue
+        tot = [sum(v[0] for v in h.values()) for h in runs]
+        share = [t / a[1] for t, a in zip(tot, res["off"])]
+        print(f"  {mode}: the loop's CPU in the recorder's entry points {med(tot) * 1e3:.1f} ms a run "
+              f"({' '.join(f'{t * 1e3:.1f}' for t in tot)}), {med(share):.3f} of the unrecorded loop's")
+        names = sorted({k for h in runs for k in h}, key=lambda k: -med(h.get(k, (0, 0))[0] for h in runs))
+        for k in names[:8]:
+            s = med(h.get(k, (0, 0))[0] for h in runs)
+            n = med(h.get(k, (0, 0))[1] for h in runs)
+            print(f"      {k:32s} {s * 1e3:6.2f} ms, {n:.0f} calls")
 
 
 def report_extra(res: dict, label: str = "") -> None:

@@ -68,10 +68,15 @@ def _messages(path) -> list:
     return [(topic, t - t0, data) for topic, t, data in out if topic != STATUS_TOPIC]
 
 
-def _fly(path, stretch: bool, monkeypatch=None, ring_bytes: int | None = None) -> tuple:
+def _fly(path, stretch: bool, monkeypatch=None, ring_bytes: int | None = None,
+         kept_long: bool = False) -> tuple:
     """The recorded run; its summary and the recorder's counters at its end. With a ring of
     ``ring_bytes``, the child stopped once ready until the loop first waits for its room (a
-    child ready at once keeps pace with the loop even through a small ring)."""
+    child ready at once keeps pace with the loop even through a small ring). ``kept_long``:
+    no hand-over but the close's (``HAND_OVER_S``, ``HAND_OVER_TICKS`` beyond the run) and
+    stretches of at most 40 ticks, so that the tap's block, room for two stretches, fills
+    again and again with the ticks kept and is written into the ring for want of room
+    (``StretchTap.ticks``; counted in the summary's ``block_writes``)."""
     import os
     import signal
     import threading
@@ -94,8 +99,23 @@ def _fly(path, stretch: bool, monkeypatch=None, ring_bytes: int | None = None) -
         mp.setattr(P.ProcessRecorder, "__init__", keep)
         if ring_bytes is not None:
             mp.setattr(P, "RING_BYTES", ring_bytes)
+        writes = []
+        if kept_long:
+            from core.recording import stretch_tap as ST
+            mp.setattr(P, "HAND_OVER_S", 1e9)
+            mp.setattr(P, "HAND_OVER_TICKS", 10 ** 9)
+            mp.setattr(stretch_mod, "STRETCH_MAX", 40)
+            ticks = ST.StretchTap.ticks
+
+            def counted(tap, *a, **kw):
+                held = tap._held
+                ticks(tap, *a, **kw)
+                if tap._held < held + 1:   # (its entry and those before written: no room)
+                    writes.append(held)
+            mp.setattr(ST.StretchTap, "ticks", counted)
         s = run_scenario(parse_scenario(SCENARIO, "waves-dvl-loss", "test"), 1, SECONDS,
                          record=str(path), keep_series=False, stretch=stretch)["summary"]
+        s["block_writes"] = writes
     return s, made[-1].status(), made[-1].ring_waits
 
 
@@ -104,9 +124,9 @@ def flown(tmp_path_factory):
     d = tmp_path_factory.mktemp("recorded")
     runs = {}
     for name, stretch, ring in (("per_tick", False, None), ("stretched", True, None),
-                                ("small_ring", True, 1 << 16)):
+                                ("small_ring", True, 1 << 16), ("kept_long", True, None)):
         path = d / f"{name}.mcap"
-        summary, status, waits = _fly(path, stretch, ring_bytes=ring)
+        summary, status, waits = _fly(path, stretch, ring_bytes=ring, kept_long=name == "kept_long")
         with open(path, "rb") as f:
             n_status = sum(1 for _, ch, _ in make_reader(f).iter_messages() if ch.topic == STATUS_TOPIC)
         runs[name] = {"path": path, "summary": summary, "status": status, "waits": waits,
@@ -121,7 +141,7 @@ def test_stretched_run_really_ran_in_stretches_through_its_fault(flown):
     assert flown["per_tick"]["summary"]["stretch"]["share"] == 0.0
 
 
-@pytest.mark.parametrize("run", ["stretched", "small_ring"])
+@pytest.mark.parametrize("run", ["stretched", "small_ring", "kept_long"])
 def test_stretched_recording_is_the_per_tick_ones_message_for_message(flown, run):
     a, b = flown["per_tick"]["messages"], flown[run]["messages"]
     assert [m[0] for m in a] == [m[0] for m in b]       # the same topics in the same order
@@ -130,6 +150,14 @@ def test_stretched_recording_is_the_per_tick_ones_message_for_message(flown, run
                           f"{a[differ[0]][2][:200]!r} != {b[differ[0]][2][:200]!r}")
     ticks = sum(1 for m in a if m[0] == "/sonarservo/tick")
     assert ticks == int(SECONDS * 50)
+
+
+def test_ticks_kept_until_the_tap_block_had_no_room_are_written_in_their_place(flown):
+    # (the file the per-tick run's, message for message: the test above; here that the
+    # block's want of room, not a hand-over, wrote what was kept, its stretches before it
+    # among them: the other writes are the journal's records and the broken ticks' polls)
+    writes = flown["kept_long"]["summary"]["block_writes"]
+    assert writes and min(writes) >= 1, writes
 
 
 def test_small_ring_made_the_loop_wait_for_the_child(flown):
@@ -141,7 +169,7 @@ def test_recorder_counters_the_same_with_stretches(flown):
     # (the messages counted but the recorder's own status messages: the file's others)
     keys = ("frames", "frames_dropped", "records_dropped", "messages_lost", "failure")
     a = {k: flown["per_tick"]["status"][k] for k in keys}
-    for run in ("per_tick", "stretched", "small_ring"):
+    for run in ("per_tick", "stretched", "small_ring", "kept_long"):
         status = flown[run]["status"]
         assert status["messages"] - flown[run]["status_messages"] == len(flown["per_tick"]["messages"])
         assert {k: status[k] for k in keys} == a

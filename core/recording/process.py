@@ -41,9 +41,10 @@ loop first writes them: each would otherwise cost the loop a page fault.
 
 A run in stretches (:mod:`sim.stretch`: its quiet ticks compiled, no poll nor tick object
 made) is recorded by the tap of the stretch (:meth:`ProcessRecorder.stretch_tap`,
-:mod:`core.recording.stretch_tap`): the driver's compiled loop keeps each tick's numbers and
-the stretch's end writes them into the ring as the same rows (a tick and its poll) the
-per-tick path writes, in their place after what the recorder holds: the same file.
+:mod:`core.recording.stretch_tap`): the driver's compiled loop keeps each tick's numbers, the
+stretch's end keeps where they are as one entry of the list, and the hand-over writes them
+into the ring as the same rows (a tick and its poll) the per-tick path writes, in their place
+among what the recorder holds: the same file.
 
 The child writes each batch as it comes, in its one thread (:attr:`McapRecorder.threaded`
 False), and tells the parent back, through a second pipe, which frames it wrote and its
@@ -779,7 +780,7 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
         the polls and ticks kept written first)."""
         if self._pend:
             self._write_ring()
-        if self._stopped or self.failure is not None:
+        if self._stopped:   # (set with every failure: the status thread, a stall)
             self._dropped_loop += 1
             return
         self._batch.append((self._head, time.time_ns(), item))
@@ -947,7 +948,7 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
         if sig is not None:
             return sig, t, 1.0 if armed else 0.0, samples
         keep, _, skipped = self.kept_frames(samples)
-        keep = tuple(self._pixels_in_ring(s) if type(s) is M.SonarFrame else s for s in keep)
+        keep = tuple([self._pixels_in_ring(s) if type(s) is M.SonarFrame else s for s in keep])
         self._put(("poll", t, bool(armed), keep, 0, skipped))   # (_pend empty: in its place)
         return None
 

@@ -16,7 +16,12 @@ same, exactly, from those arrays:
   estimator's state ``st[_X:_VAR_PSI + 1]`` and its code: ``WallEstimator._estimate``'s
   fields), the thrust sent and the errors (``K_E_*``, e_psi in degrees by ``math.degrees`` as
   ``Engine.end_stretch`` makes the errors dict);
-- at the stretch's end, in Python, :meth:`StretchTap.ticks` writes the block into the ring in
+- at the loop call's end, in Python, :meth:`StretchTap.ticks` keeps the call's ticks (where
+  they are in the block) as one entry of the recorder's list, after what it holds (a Python
+  tick's poll, record and fix), the next call's ticks going after them in the block; at the
+  hand-over the recorder writes its list in order (``_write_ring``, a batch at a time: since
+  session 18, where every stretch's end wrote what was held and the stretch, some 240 times a
+  120 s image run, each call cold), the entry by :meth:`StretchTap.write` into the ring in
   one compiled call (:func:`ring_rows_nb`): each tick one ``_TICK`` record with its poll's
   fields, the same numbers the per-tick path's ``_write_ring`` packs, so the child writes the
   same messages (the poll's, its samples', the tick's) in the same order. The poll's classes'
