@@ -393,9 +393,13 @@ class StretchTap:
             self._rat += int(self._full[2][1])   # (the call's rows: tap_tick_nb's count)
             if self._at + self._per_call > self._cap or self._rat + self._per_call_rows > self._cap_rows:
                 rec._write_ring()
+                self._held = 0   # (the list written: nothing of the block's left in it)
             if rec.hand_over_due(j):
                 rec._hand_over()
-        if self._held == 0 or rec._stopped:   # (all written: the block's start again)
+                self._held = 0   # (as written, or dropped: --split's bench hand-over)
+        # the next call's ticks after those kept, or from the block's start once none is left
+        # to write (a call never runs past the block's end: room for one kept at each call)
+        if self._held == 0 or rec._stopped:
             self._at = self._rat = 0
         block, trows, state, live = self._full
         self.arrays = (block[self._at:], trows[self._rat:], state, live)
