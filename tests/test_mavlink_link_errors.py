@@ -145,11 +145,11 @@ def test_link_refusals_are_alerted_at_most_once_a_period_with_the_count_since(pa
     first = [s for s in ap.drain() if isinstance(s, DeviceRefusal)]
     assert len(first) == 1 and "refused since" not in first[0].text
     n0 = ap.link_errors
-    ap._link_alert_t -= REFUSAL_ALERT_S   # as if the period went by (the driver's clock)
+    ap._refusals._refused_alert_t -= REFUSAL_ALERT_S   # as if the period went by (the driver's clock)
     sent = send_hostile(port, rounds=2)
     assert wait_for(lambda: _counted(ap, sent, n0), 5.0)
     second = [s for s in ap.drain() if isinstance(s, DeviceRefusal)]
-    assert len(second) == 1 and second[0].text.startswith(("receive: ", "bad frame: ")), second
+    assert len(second) == 1 and second[0].text.startswith(("refused receive: ", "refused bad frame: ")), second
     assert second[0].text.endswith(" refused since the last alert)") or ap.link_errors - n0 == 1
 
 

@@ -87,11 +87,11 @@ import numpy as np
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from core.drivers import REFUSAL_ALERT_S, HealthTracker, LinkError
+from core.drivers import HealthTracker, LinkError, SampleBuffer
 from core.modes import MODE_CODES as _ENGINE_MODE_CODES
 from core.limits import ARDUSUB_YAW_RATE, BAR30_PRESSURE, OutOfBounds, check
-from core.messages import (AttitudeSample, AutopilotState, AutopilotText, DepthSample, DeviceRefusal,
-                           GyroSample, LinkHealth, WallStatus)
+from core.messages import (AttitudeSample, AutopilotState, AutopilotText, DepthSample, GyroSample,
+                           LinkHealth, WallStatus)
 from core.validate import bounded, positive
 
 #: The dialect both ends speak: ArduPilot's, MAVLink 2 framing (docs/PROTOCOLS.md §5.1).
@@ -394,6 +394,18 @@ class ManualScaling:
 NEUTRAL = (0, 0, 500, 0)
 
 
+class _LinkRefusals(SampleBuffer):
+    """The autopilot link's refusals (:meth:`MavlinkAutopilot._link_refused`), alerted as
+    every driver's are (:meth:`core.drivers.SampleBuffer._refuse`) and counted as the
+    decode errors of ``health``, the thrusters' tracker."""
+
+    name = LINK_DEVICE
+
+    def __init__(self, health: HealthTracker) -> None:
+        self._init_samples(health.stale_s)
+        self.health = health
+
+
 class MavlinkAutopilot:
     """GCS-side MAVLink 2 driver for an ArduSub-like autopilot.
 
@@ -510,10 +522,8 @@ class MavlinkAutopilot:
         #: frames and messages refused on the link (:meth:`_link_refused`), its transport's
         #: errors, and the last one's reason; the thrusters' health counts them as its
         #: decode errors and its detail names the last
-        self.link_errors = 0
+        self._refusals = _LinkRefusals(self.hb)
         self.link_error_text = ""
-        self._link_alert_t = -math.inf
-        self._link_unalerted = 0
         #: traffic ignored as no error (:data:`IGNORED_KINDS`): kind -> count, and the last
         #: one of each ("sysid 7 compid 1 HEARTBEAT", "message id 4242")
         self.ignored: dict[str, int] = {}
@@ -605,7 +615,7 @@ class MavlinkAutopilot:
         with self._state_lock:
             out = list(self._samples)
             self._samples.clear()
-        return out
+        return out + self._refusals.drain()
 
     def health(self, now: float | None = None) -> dict[str, LinkHealth]:
         now = self.clock() if now is None else now
@@ -967,22 +977,19 @@ class MavlinkAutopilot:
     def _link_refused(self, why: str, t: float | None = None) -> None:
         """A frame or message refused on the link, or its transport failing (``why``, one
         line): counted as the thrusters' decode error with ``why`` as the last link error
-        (their health's detail), and handed on as a :class:`DeviceRefusal` for the
-        operator's alerts -- the first at once, then at most one every
-        :data:`core.drivers.REFUSAL_ALERT_S` with the count since the last (thread safe).
-        Never raises: one bad message must not latch a FAILSAFE."""
-        t = self.clock() if t is None else t
-        self.hb.add_errors(1, why)
+        (their health's detail), and handed on as a :class:`core.messages.DeviceRefusal` for
+        the operator's alerts -- the first at once, then at most one every
+        :data:`core.drivers.REFUSAL_ALERT_S` with the count since the last, as every
+        driver's refusals (:meth:`core.drivers.SampleBuffer._refuse`; thread safe). Never
+        raises: one bad message must not latch a FAILSAFE."""
         with self._state_lock:
-            self.link_errors += 1
             self.link_error_text = why
-            self._link_unalerted += 1
-            if t - self._link_alert_t < REFUSAL_ALERT_S:
-                return
-            n, self._link_unalerted = self._link_unalerted, 0
-            self._link_alert_t = t
-            more = f" ({n} refused since the last alert)" if n > 1 else ""
-            self._samples.append(DeviceRefusal(t, LINK_DEVICE, f"{why}{more}"))
+        self._refusals._refuse(self.clock() if t is None else t, why)
+
+    @property
+    def link_errors(self) -> int:
+        """Frames and messages refused on the link, and its transport's errors (:meth:`_link_refused`)."""
+        return self._refusals.refused
 
     def _ignore(self, kind: str, what: str) -> None:
         """Traffic that is no error and not this driver's (:data:`IGNORED_KINDS`): another
