@@ -262,8 +262,9 @@ def test_hostile_datagrams_straight_at_the_cores_port_change_no_mode(vehicle_in_
     # counted where the console shows the link's health, alerted in words
     links = eng.telemetry()["links"]
     assert links["thrusters"]["decode_errors"] == ap.link_errors >= sent["errors"]
-    texts = [a["text"] for a in eng.alerts if a["text"].startswith(f"{LINK_DEVICE}: ")]
-    assert len(texts) == 1 and ("bad frame: " in texts[0] or "receive: " in texts[0]), texts
+    texts = [a["text"] for a in eng.alerts if a["text"].startswith(f"{LINK_DEVICE}: refused ")]
+    assert texts and ("bad frame: " in texts[0] or "receive: " in texts[0]), texts
+    assert all(t.endswith(" refused since the last alert)") for t in texts[1:]), texts   # rate-limited
 
 
 def test_vehicle_armed_from_a_ground_station_leaves_the_core_disarmed_then_the_operator_arms(

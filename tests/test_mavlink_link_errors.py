@@ -127,10 +127,11 @@ def test_hostile_datagrams_between_the_vehicles_stream_are_counted_never_raised(
     assert states and all(s.armed is armed for s in states)
     assert ap.armed is armed and veh.armed is armed
     assert any(isinstance(s, AttitudeSample) for s in samples)
-    # alerted once (the first at once; the next after REFUSAL_ALERT_S with the count since)
+    # alerted: the first at once, any next one after REFUSAL_ALERT_S with the count since
     alerts = [s for s in samples if isinstance(s, DeviceRefusal)]
-    assert len(alerts) == 1 and alerts[0].device == LINK_DEVICE, alerts
-    assert ap.link_errors > 1
+    assert alerts and all(a.device == LINK_DEVICE for a in alerts), alerts
+    assert all(a.text.endswith(" refused since the last alert)") for a in alerts[1:]), alerts
+    assert len(alerts) < ap.link_errors
     if armed:   # thrust still commanded and reaching the vehicle
         assert ap.last_manual != NEUTRAL and veh.manual == ap.last_manual
     else:
