@@ -186,3 +186,34 @@ def test_a_new_senders_first_datagram_during_a_send_never_raises_out_of_send_tau
         th.join(2.0)
     assert raised == [], raised[:3]
     assert sends[0] > 40 and ap.link_errors == 0   # sending all along
+
+
+def test_a_failing_socket_and_a_reader_defect_are_counted_and_the_reader_reads_on(pair):
+    """The transport's OSError (counted, read on: the heartbeat it stops is the engine's link
+    fault) and a defect of the reader itself (counted and alerted with its type: loud, never
+    a dead thread that would make the vehicle look lost for good)."""
+    import errno
+    ap, veh, port = pair
+    real_recv, real_read_one, fail = ap._conn.recv, ap._read_one, ["socket", "reader"]
+
+    def recv(*a, **k):
+        if fail and fail[0] == "socket":
+            fail.pop(0)
+            raise OSError(errno.ENETDOWN, "Network is down")
+        return real_recv(*a, **k)
+
+    def read_one(msg):
+        if fail and fail[0] == "reader":
+            fail.pop(0)
+            raise RuntimeError("a defect of the reader")
+        return real_read_one(msg)
+
+    ap.drain()
+    ap._conn.recv, ap._read_one = recv, read_one
+    assert wait_for(lambda: not fail and ap.link_errors >= 2, 5.0), (fail, ap.link_errors)
+    hb0 = ap.hb.count
+    assert wait_for(lambda: ap.hb.count > hb0, 5.0)   # the vehicle's heartbeat read again
+    assert ap.link_errors == 2 and ap.armed is False
+    assert "last: reader failed: RuntimeError: a defect of the reader" in ap.health()["thrusters"].detail
+    alerts = [s for s in ap.drain() if isinstance(s, DeviceRefusal)]
+    assert [a.text for a in alerts][:1] == ["refused receive failed: Network is down"], alerts
