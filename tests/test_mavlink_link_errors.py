@@ -127,10 +127,11 @@ def test_hostile_datagrams_between_the_vehicles_stream_are_counted_never_raised(
     assert states and all(s.armed is armed for s in states)
     assert ap.armed is armed and veh.armed is armed
     assert any(isinstance(s, AttitudeSample) for s in samples)
-    # alerted once (the first at once; the next after REFUSAL_ALERT_S with the count since)
+    # alerted: the first at once, any next one after REFUSAL_ALERT_S with the count since
     alerts = [s for s in samples if isinstance(s, DeviceRefusal)]
-    assert len(alerts) == 1 and alerts[0].device == LINK_DEVICE, alerts
-    assert ap.link_errors > 1
+    assert alerts and all(a.device == LINK_DEVICE for a in alerts), alerts
+    assert all(a.text.endswith(" refused since the last alert)") for a in alerts[1:]), alerts
+    assert len(alerts) < ap.link_errors
     if armed:   # thrust still commanded and reaching the vehicle
         assert ap.last_manual != NEUTRAL and veh.manual == ap.last_manual
     else:
@@ -145,11 +146,11 @@ def test_link_refusals_are_alerted_at_most_once_a_period_with_the_count_since(pa
     first = [s for s in ap.drain() if isinstance(s, DeviceRefusal)]
     assert len(first) == 1 and "refused since" not in first[0].text
     n0 = ap.link_errors
-    ap._link_alert_t -= REFUSAL_ALERT_S   # as if the period went by (the driver's clock)
+    ap._refusals._refused_alert_t -= REFUSAL_ALERT_S   # as if the period went by (the driver's clock)
     sent = send_hostile(port, rounds=2)
     assert wait_for(lambda: _counted(ap, sent, n0), 5.0)
     second = [s for s in ap.drain() if isinstance(s, DeviceRefusal)]
-    assert len(second) == 1 and second[0].text.startswith(("receive: ", "bad frame: ")), second
+    assert len(second) == 1 and second[0].text.startswith(("refused receive: ", "refused bad frame: ")), second
     assert second[0].text.endswith(" refused since the last alert)") or ap.link_errors - n0 == 1
 
 
@@ -185,3 +186,34 @@ def test_a_new_senders_first_datagram_during_a_send_never_raises_out_of_send_tau
         th.join(2.0)
     assert raised == [], raised[:3]
     assert sends[0] > 40 and ap.link_errors == 0   # sending all along
+
+
+def test_a_failing_socket_and_a_reader_defect_are_counted_and_the_reader_reads_on(pair):
+    """The transport's OSError (counted, read on: the heartbeat it stops is the engine's link
+    fault) and a defect of the reader itself (counted and alerted with its type: loud, never
+    a dead thread that would make the vehicle look lost for good)."""
+    import errno
+    ap, veh, port = pair
+    real_recv, real_read_one, fail = ap._conn.recv, ap._read_one, ["socket", "reader"]
+
+    def recv(*a, **k):
+        if fail and fail[0] == "socket":
+            fail.pop(0)
+            raise OSError(errno.ENETDOWN, "Network is down")
+        return real_recv(*a, **k)
+
+    def read_one(msg):
+        if fail and fail[0] == "reader":
+            fail.pop(0)
+            raise RuntimeError("a defect of the reader")
+        return real_read_one(msg)
+
+    ap.drain()
+    ap._conn.recv, ap._read_one = recv, read_one
+    assert wait_for(lambda: not fail and ap.link_errors >= 2, 5.0), (fail, ap.link_errors)
+    hb0 = ap.hb.count
+    assert wait_for(lambda: ap.hb.count > hb0, 5.0)   # the vehicle's heartbeat read again
+    assert ap.link_errors == 2 and ap.armed is False
+    assert "last: reader failed: RuntimeError: a defect of the reader" in ap.health()["thrusters"].detail
+    alerts = [s for s in ap.drain() if isinstance(s, DeviceRefusal)]
+    assert [a.text for a in alerts][:1] == ["refused receive failed: Network is down"], alerts
