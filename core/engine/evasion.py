@@ -1,6 +1,22 @@
-"""The surge-fault evasion: the surge monitor's verdict, the evasion (TOO NEAR), its end
-(SERVOING, or FAILSAFE disarmed once clear) and its thrust; the guards and actions of the
-ladder's evasion stage (core.modes.TRANSITIONS).
+"""The surge-fault evasion: the surge monitor's verdict, the evasion (TOO NEAR), its hold off
+the wall once clear, its end (SERVOING when the surge responds again) and its thrust; the
+guards and actions of the ladder's evasion stage (core.modes.TRANSITIONS).
+
+A surge fault never disarms (safety review 18, finding 2). Sessions 16-17 cut the thrust once
+clear of the wall (a thruster that ignores its command stops only unpowered) when the distance
+integrator said the sea was calm (:func:`sea_calm`). That word dates from before the fault: the
+evasion's law freezes the integrator, and while the stuck thruster is powered neither the surge
+monitor's residual nor a station observer can tell the sea from its force; the fixes and the DVL
+both measure over ground, so their agreement says nothing of a current either. A current
+beginning at or after the fault (paper-calm, X stuck astern at 61 s, 0.1 m/s onto the wall from
+62 s, 70 s or 90 s) was not seen: cut at 4.5 m, it set the drifting vehicle onto the wall (351
+contacts), and the cut's alarm could not help, for a disarmed vehicle may be powered again only
+by the operator's arm ("disarmed means zero thrust"). Only an unpowered drift would show the
+sea, and then nothing may act on it. So the operator's arm is kept: pushed ahead, the evasion
+holds off the wall with sway and yaw until the surge responds again (:func:`evasion_holds_clear`,
+whatever the integrator said); pushed astern (running away from the wall), the alarm says so and
+the ladder goes on (:func:`surge_pushed_astern`). :func:`sea_calm` and :func:`sea_may_push` now
+word what the integrator said in those reasons.
 """
 from __future__ import annotations
 
@@ -10,44 +26,39 @@ from dataclasses import replace as _replace
 import numpy as np
 
 from core.actuator_monitor import EVENTS, surge_step_sonar
-from core.control import evasion_control, evasion_heading, saturate, terminal_speed
-from core.control import nearest_wall_py as nearest_wall
+from core.control import (EVADE_HEADING_DEG, evasion_control, evasion_heading, saturate,
+                          terminal_speed)
 from core.fossen import wrap
 from core.fusion import Estimate, distance_rate
 from core.engine.config import DVL_FRESH_S, EVADE_SIDE_DEG, TOO_NEAR_HYSTERESIS_M
 from core.engine.ladder import contradicts
-from core.engine.machine import (TICK_LOOKS, Calm, EvasionState, FailsafeState, Situation,
+from core.engine.machine import (TICK_LOOKS, Calm, EvasionState, Situation,
                                  action, guard, quiet)
 from core.engine.telemetry import _finite
 
 
 #: the body velocity the surge monitor takes without a fresh DVL (no balance without it)
 _NO_NU = (math.nan,) * 6
-#: a fix captured within this of the tick, s, is the sonar's word on a surge fault's cut
+#: a fix captured within this of the tick, s, is the sonar's word on a surge fault's verdict
 #: (:func:`sonar_disagrees`)
 SONAR_AGREES_S = 1.0
 #: the force onto the wall, N, from which the evasion's heading counts a current the distance
 #: integrator learnt (:func:`sea_current_mps`)
 SEA_PUSH_N = 1.0
-#: a current under this, m/s, is calm for a surge FAILSAFE's cut (:func:`sea_calm`): left to
-#: drift from the clear distance (>= 1.2 m), it takes over 2 min to reach the wall, and the
-#: fixes show it closing (:func:`surge_cut_closing`) within half a minute
+#: a current under this, m/s, is what the distance integrator's word calls calm
+#: (:func:`sea_calm`; session 17 cut a surge fault's thrust on it)
 CALM_SEA_MPS = 0.01
 #: the distance integrator has learnt the sea this many of its time constants after it
 #: started over (:func:`sea_calm`: 1 - e^-3, 95 % of a steady push)
 LEARNT_TIME_CONSTANTS = 3.0
-#: after a cut, each time the fixes put the wall this much nearer than at the cut (or the
-#: last alarm), m, the operator is alarmed (:func:`surge_cut_closing`): beyond the waves'
-#: heave of an unpowered hull, a few seconds of a current that sets it onto the wall
-CUT_CLOSING_M = 0.3
 #: a holding evasion's sway fades from full at the clear distance to none this far beyond
 #: it, m (:meth:`Evasion._evade_control`)
 EVADE_HOLD_BAND_M = 0.5
 
 
 def sonar_disagrees(e, s: Situation) -> str | None:
-    """Before the surge fault cuts the thrust on the estimate's word (clear of the wall,
-    opening: the DVL's velocity), the sonar must not disagree: the newest fix, captured
+    """Before the evasion holds clear on the estimate's word (clear of the wall, opening:
+    the DVL's velocity), the sonar must not disagree: the newest fix, captured
     within :data:`SONAR_AGREES_S`, one that contradicts the estimate (``ladder.contradicts``:
     strong, rejected by the innovation gate or the jump rule alone), says the estimate is not
     where the wall is. A DVL sample gone
@@ -89,13 +100,15 @@ def sea_calm_limit_N(e) -> float:
 
 
 def sea_calm(e, s: Situation) -> str | None:
-    """The positive evidence that nothing would set the vehicle onto the wall once a surge
-    FAILSAFE cut its thrust (a cut leaves it to drift), or None when there is none (the
-    evasion then holds off the wall: :func:`evasion_holds_clear`; a cut pushed astern is not
-    made). The one witness of the sea before the fault is the wall modes' distance
-    integrator (``WallFollower.integral_force``: the surge monitor's residual and a station
-    observer's estimate cannot tell the sea from the stuck thruster's own force while it is
-    powered; the evasion's law leaves the integrators frozen), and it speaks only when
+    """What the distance integrator said of a calm sea before a surge fault, for the
+    reasons of :func:`evasion_holds_clear` and :func:`surge_pushed_astern`, or None when it
+    did not say so (:func:`sea_may_push` then words why). It is no evidence that nothing will
+    set the vehicle onto the wall (the module's note: session 17 cut the thrust on it, and a
+    current rising at or after the fault set the cut vehicle onto the wall). The one witness
+    of the sea before the fault is the wall modes' distance integrator
+    (``WallFollower.integral_force``: the surge monitor's residual and a station observer's
+    estimate cannot tell the sea from the stuck thruster's own force while it is powered;
+    the evasion's law leaves the integrators frozen), and it speaks only when
 
     - it is on (``ki_x`` > 0: else it holds 0 whatever the sea), and
     - it has learnt: it started over from zero (an arm, a disarmed tick, a corner turn, its
@@ -110,14 +123,15 @@ def sea_calm(e, s: Situation) -> str | None:
     held = _held_N(e)
     if not (_integrator_tells(e, s.t) and held < sea_calm_limit_N(e)):
         return None
-    return (f"nothing pushes it onto the wall (the distance integrator, learning for "
-            f"{s.t - e.follower.integral_from:.0f} s, holds {held:+.2f} N off it, under a "
-            f"{CALM_SEA_MPS:g} m/s current's {sea_calm_limit_N(e):.2f} N)")
+    return (f"nothing pushed it onto the wall before the fault (the distance integrator, "
+            f"learning for {s.t - e.follower.integral_from:.0f} s, holds {held:+.2f} N off it, "
+            f"under a {CALM_SEA_MPS:g} m/s current's {sea_calm_limit_N(e):.2f} N), but a sea "
+            f"rising since goes unseen (the integrator frozen)")
 
 
 def sea_may_push(e, s: Situation) -> str:
-    """Why :func:`sea_calm` gives no evidence: what the reason of a hold (or of a cut not
-    made) says of the sea."""
+    """Why :func:`sea_calm` does not say calm: what the reason of a hold (or of the astern
+    fault's alarm) says of the sea."""
     tc = integrator_time_constant_s(e)
     if tc == math.inf:
         return ("nothing tells the sea (the distance integrator is off, ki_x 0): it may push "
@@ -131,6 +145,13 @@ def sea_may_push(e, s: Situation) -> str:
                 f"wall")
     return (f"the sea pushes it onto the wall (the distance integrator held {_held_N(e):.1f} N "
             f"off it before the fault: a current)")
+
+
+def sea_word(e, s: Situation) -> str:
+    """What the reasons of a surge fault kept armed say of the sea: :func:`sea_calm`'s words,
+    else :func:`sea_may_push`'s."""
+    calm = sea_calm(e, s)
+    return sea_may_push(e, s) if calm is None else calm
 
 
 def _integrator_tells(e, t: float) -> bool:
@@ -231,8 +252,11 @@ class Evasion:
         psi = est.psi if math.isfinite(est.psi) else ev.psi_e
         nu = np.array([_finite(est.u), _finite(est.v), _finite(est.w), 0.0, 0.0, _finite(est.r)])
         xyn = evasion_control(psi, nu, ev.psi_e, self.model)
+        astern = ev.force_N < 0.0   # (stuck astern: surge_pushed_astern_evades)
+        if astern:   # the mirror image: half ahead, against the stuck astern
+            xyn[0] = -xyn[0]
         if ev.holding:   # holding off the wall: the sway fades out beyond the clear distance
-            xyn[1] *= self._hold_sway_fraction(est.x)
+            xyn[1] *= self._hold_sway_fraction(est.x, astern)
         tau_raw = self.tau_raw.copy()
         tau_raw[[0, 1, 3]] = xyn[[0, 1, 3]]
         tau, sat = saturate(tau_raw, self.model.tau_max)
@@ -244,14 +268,17 @@ class Evasion:
                        "e_ydot": None}
         return tau
 
-    def _hold_sway_fraction(self, x: float) -> float:
-        """A holding evasion's share of full sway at the wall's distance ``x``: 1 up to the
-        clear distance, falling linearly to 0 at :data:`EVADE_HOLD_BAND_M` beyond it (the
-        stuck surge and the sea push it back: it settles within the band); 1 without a
-        distance."""
+    def _hold_sway_fraction(self, x: float, astern: bool = False) -> float:
+        """A holding evasion's share of full sway off the wall at the wall's distance ``x``:
+        1 up to the clear distance, falling linearly to 0 at :data:`EVADE_HOLD_BAND_M` beyond
+        it (the stuck surge and the sea push it back: it settles within the band); 1 without
+        a distance. Stuck ``astern`` the stuck surge's share pushes it off the wall: the
+        fraction goes on falling beyond the band, to -1 (full sway towards the wall) another
+        band out, so that it settles within the sonar's reach."""
         if not math.isfinite(x):
             return 1.0
-        return min(1.0, max(0.0, (_clear_distance(self) + EVADE_HOLD_BAND_M - x)
+        lo = -1.0 if astern else 0.0
+        return min(1.0, max(lo, (_clear_distance(self) + EVADE_HOLD_BAND_M - x)
                             / EVADE_HOLD_BAND_M))
 
 # -- 4. the evasion stage's guards and actions (core.modes.TRANSITIONS, stage "evasion") -----
@@ -303,37 +330,58 @@ def _pushed_astern(e, s: Situation) -> bool:
             and e.surge_monitor.direction < 0)
 
 
+def _astern_summary(e, s: Situation) -> str:
+    """The astern fault's figures, for its reasons."""
+    m = e.surge_monitor
+    return (f"surge not responding at {s.est.x:.2f} m from the wall: {m.summary()} "
+            f"for {m.config.detect_s:g} s; about {m.command_N + m.residual_N:+.0f} N astern")
+
+
 @guard
 def surge_pushed_astern(e, s: Situation) -> str | None:
+    """The surge monitor's fault pushed astern (:func:`_pushed_astern`) while the sonar
+    disagrees with the estimate (:func:`sonar_disagrees`: the DVL's velocity, which feeds the
+    monitor, may be what is wrong): the operator's alarm, the ladder goes on (moving away
+    from the wall, if the fault is real)."""
     if s.surge_event != "fault" or not _pushed_astern(e, s):   # (no fault: the tick's rule)
         return None
-    m = e.surge_monitor
     why = sonar_disagrees(e, s)
-    if (why is None and s.est.x >= e.config.min_standoff_m + TOO_NEAR_HYSTERESIS_M
-            and sea_calm(e, s) is None):   # (the cut's row then leaves it armed: say why)
-        why = f"{sea_may_push(e, s)}: not disarmed"
-    return (f"surge not responding at {s.est.x:.2f} m from the wall: {m.summary()} "
-            f"for {m.config.detect_s:g} s; about {m.command_N + m.residual_N:+.0f} N astern"
-            + (f"; {why}" if why is not None else ""))
+    return None if why is None else f"{_astern_summary(e, s)}; {why}"
 
 
 @guard
-def surge_pushed_astern_clear_of_wall(e, s: Situation) -> str | None:
-    """... beyond the standoff + 0.2 m and nothing pushing it back (:func:`sea_calm`'s
-    evidence): the thrusters cut where it is, within the sonar's reach for the operator's
-    re-arm (nearer, or without that evidence, the ladder goes on: it is moving away)."""
-    if s.surge_event != "fault":
-        return None
-    x, cfg, m = s.est.x, e.config, e.surge_monitor
-    clear = cfg.min_standoff_m + TOO_NEAR_HYSTERESIS_M
-    if not (_pushed_astern(e, s) and math.isfinite(x) and x >= clear) \
+def surge_pushed_astern_evades(e, s: Situation) -> str | None:
+    """The surge monitor's fault pushed astern (commanded ahead, running away from the
+    wall), the sonar not disagreeing: never disarmed (the module's note: a cut would leave
+    the vehicle to a sea rising at or after the fault, and only the operator's arm may power
+    it again), nor left to run astern out of the sonar's reach (the ladder's law cannot
+    stop it: 0.2 m/s onto the wall then set the lost vehicle back onto it, 184 contacts).
+    The evasion's mirror image, for :func:`start_evasion`: yaw to the upper bound of
+    ``core.control.EVADE_HEADING_DEG`` (80 deg: the stuck surge drives it along the wall,
+    cos 80 deg = 17 % of it off the wall, and full sway's sin 80 deg = 98 % holds the
+    distance both ways: :meth:`Evasion._hold_sway_fraction`), surge commanded half ahead (a
+    thruster answering again shows it: :func:`surge_responding_again`)."""
+    if s.surge_event != "fault" or not _pushed_astern(e, s) \
             or sonar_disagrees(e, s) is not None:
-        return None   # (then the alarm's row says so)
-    calm = sea_calm(e, s)
-    if calm is None:
         return None
-    return (f"surge not responding (pushed astern against X {m.command_N:+.0f} N); opening at "
-            f"{-m.closing_mps:.2f} m/s at {x:.2f} m from the wall, {calm}: disarmed")
+    m, est = e.surge_monitor, s.est
+    force = m.command_N + m.residual_N   # the surge force there is (thrust and sea), astern
+    side = _evasion_side(e, est)
+    psi_e = (1.0 if side >= 0 else -1.0) * math.radians(EVADE_HEADING_DEG[1])
+    s.found["evasion"] = EvasionState(since=s.t, psi_e=psi_e, force_N=force)
+    return (f"surge not responding ({force:+.0f} N astern against X {m.command_N:+.0f} N): "
+            f"not disarmed ({sea_word(e, s)}; the operator's arm kept): yawing to "
+            f"{math.degrees(psi_e):+.0f} deg, the stuck surge along the wall, sway holding "
+            f"off it")
+
+
+def _evasion_side(e, est: Estimate) -> int:
+    """The side an evasion turns to: the heading's side beyond ``EVADE_SIDE_DEG``, else the
+    along-wall travel's (+1 without one)."""
+    psi = est.psi if math.isfinite(est.psi) else 0.0
+    if abs(psi) > math.radians(EVADE_SIDE_DEG):
+        return 1 if psi > 0 else -1
+    return e._travel() or 1
 
 
 @guard
@@ -345,12 +393,7 @@ def surge_not_responding(e, s: Situation) -> str | None:
         return None
     m, est = e.surge_monitor, s.est
     force = m.command_N + m.residual_N   # the surge force there is (thrust and sea)
-    psi = est.psi if math.isfinite(est.psi) else 0.0
-    if abs(psi) > math.radians(EVADE_SIDE_DEG):
-        side = 1 if psi > 0 else -1
-    else:
-        side = e._travel() or 1
-    psi_e = evasion_heading(force, e.model, side, sea_current_mps(e, s.t))
+    psi_e = evasion_heading(force, e.model, _evasion_side(e, est), sea_current_mps(e, s.t))
     s.found["evasion"] = EvasionState(since=s.t, psi_e=psi_e, force_N=force)
     return (f"surge not responding ({force:+.0f} N ahead against X {m.command_N:+.0f} N): "
             f"yawing to {math.degrees(psi_e):+.0f} deg, full sway off the wall")
@@ -361,7 +404,8 @@ def start_evasion(e, s: Situation) -> None:
     ev, m = s.found["evasion"], e.surge_monitor
     e.mode_state.evasion = ev
     e._alert("alarm", f"surge not responding at {s.est.x:.2f} m from the wall: {m.summary()} "
-                      f"for {m.config.detect_s:g} s; about {ev.force_N:+.0f} N ahead")
+                      f"for {m.config.detect_s:g} s; about {ev.force_N:+.0f} N "
+                      f"{'ahead' if ev.force_N >= 0 else 'astern'}")
 
 
 @guard
@@ -381,37 +425,24 @@ def end_evasion(e, s: Situation | None) -> None:
 
 
 @guard
-def evasion_clear_of_wall(e, s: Situation) -> str | None:
-    """Still not responding, clear of the wall (x >= max(x_d, standoff + 0.2 m)), moving
-    away and the evidence that nothing pushes it back (:func:`sea_calm`): cut the thrusters
-    (a stuck one stops only unpowered); never earlier, where a vehicle left to drift would
-    reach the wall, nor without that evidence (:func:`evasion_holds_clear`)."""
-    clear = _evasion_clear(e, s)
-    calm = sea_calm(e, s) if clear is not None else None
-    if calm is None:
-        return None
-    ev, m = e.mode_state.evasion, e.surge_monitor
-    return (f"surge not responding for {s.t - ev.since:.1f} s; clear of the wall at "
-            f"{s.est.x:.2f} m (>= {clear:g} m), opening at {-m.closing_mps:.2f} m/s, "
-            f"{calm}: disarmed")
-
-
-@guard
 def evasion_holds_clear(e, s: Situation) -> str | None:
-    """Clear of the wall as :func:`evasion_clear_of_wall` has it, but no evidence that
-    nothing pushes the vehicle onto the wall (:func:`sea_calm`; the default: a current, or
-    an integrator that cannot tell): not disarmed (it might drift back onto the wall the
-    sonar sees); the evasion holds off the wall with the thrusters that answer, sway and
-    yaw (:func:`hold_clear`), until the surge responds again."""
+    """An evasion clear of the wall (:func:`_evasion_clear`: x >= max(x_d, standoff +
+    0.2 m), opening, the sonar not disagreeing): never disarmed (the module's note: a cut
+    leaves it to drift onto the wall the sonar sees when a sea rises at or after the fault,
+    which nothing sees while the stuck thruster is powered, and a cut is undone only by the
+    operator's arm); the evasion holds off the wall with the thrusters that answer, sway and
+    yaw (:func:`hold_clear`), until the surge responds again. The reason words what the
+    distance integrator said of the sea (:func:`sea_calm`, :func:`sea_may_push`)."""
     ev = e.mode_state.evasion
     if ev is None or ev.holding:
         return None
     clear = _evasion_clear(e, s)
-    if clear is None or sea_calm(e, s) is not None:
+    if clear is None:
         return None
-    push = sea_may_push(e, s)
+    calm = sea_calm(e, s)
+    sea = f"but {sea_may_push(e, s)}" if calm is None else calm
     return (f"surge not responding for {s.t - ev.since:.1f} s; clear of the wall at "
-            f"{s.est.x:.2f} m (>= {clear:g} m), but {push}: not disarmed, holding off the "
+            f"{s.est.x:.2f} m (>= {clear:g} m), {sea}: not disarmed, holding off the "
             f"wall with sway and yaw ({clear:g}-{clear + EVADE_HOLD_BAND_M:g} m)")
 
 
@@ -441,70 +472,3 @@ def evasion_hold_nearing(e, s: Situation) -> str | None:
 @action
 def note_hold_nearing(e, s: Situation | None) -> None:
     e.mode_state.evasion = _replace(e.mode_state.evasion, near_alarm=True)
-
-
-@action
-def latch_surge_failsafe(e, s: Situation | None) -> None:
-    """FAILSAFE for a surge thruster that does not respond: latched, zero thrust, the
-    evasion over (the link is disarmed just after: :func:`disarm_link`); the wall's
-    distance at the cut watched (:func:`surge_cut_closing`)."""
-    ms = e.mode_state
-    ms.evasion = None
-    ms.failsafe = FailsafeState(latched=True, action="zero", keep_clear=None)
-    est = e.estimate if s is None else s.est
-    near = nearest_wall(est.x, est.var_x) if est is not None else math.nan
-    e._cut_watch = near - CUT_CLOSING_M if math.isfinite(near) else None
-
-
-def _cut_near(e, s: Situation) -> float:
-    """The estimate's ``x - 2 sigma_x`` (:func:`core.control.nearest_wall`), m; its x when
-    that is not finite (NaN without one)."""
-    x = s.est.x
-    near = nearest_wall(x, s.est.var_x)
-    return near if math.isfinite(near) else x
-
-
-@guard
-def surge_cut_closing(e, s: Situation) -> str | None:
-    """After a surge FAILSAFE's cut (latched, disarmed, drifting), the fixes put the wall
-    :data:`CUT_CLOSING_M` nearer than at the cut (than at the last such alarm): the evidence
-    the cut read was wrong, the sea sets the vehicle onto the wall. The operator's alarm
-    (again at each further :data:`CUT_CLOSING_M`); the arm stays the operator's (an arm
-    out of the FAILSAFE flies again, the evasion holding off the wall while the surge does
-    not respond: its integrators start over, :func:`sea_calm` has no evidence)."""
-    watch = e._cut_watch
-    if watch is None or not e.mode_state.failsafe.latched:
-        return None
-    near = _cut_near(e, s)
-    if not near < watch:
-        return None
-    return (f"the wall closes after the surge FAILSAFE's cut: {s.est.x:.2f} m ({near:.2f} m "
-            f"within 2 sigma, {watch + CUT_CLOSING_M:.2f} m at the cut or the last alarm): "
-            f"something sets the drifting vehicle onto the wall; arm to hold off it again")
-
-
-@quiet("surge_cut_closing")
-def surge_cut_closing_calm(e, s: Situation, calm: Calm) -> float | None:
-    """No cut watched (or no latch): none ever; else none while ``x - 2 sigma_x`` stays at or
-    above the watched distance (the calm's watch)."""
-    if e._cut_watch is None or not e.mode_state.failsafe.latched:
-        return math.inf
-    return calm.watch_near(e._cut_watch)
-
-
-@action
-def note_cut_closing(e, s: Situation) -> None:
-    """The next alarm :data:`CUT_CLOSING_M` nearer still."""
-    e._cut_watch = _cut_near(e, s) - CUT_CLOSING_M
-
-
-@action
-def disarm_link(e, s: Situation | None) -> None:
-    """The link disarmed (zero thrust from a thruster that ignores its command needs its
-    power cut)."""
-    try:
-        e.link.disarm()
-    except Exception as exc:  # noqa: BLE001 - the loop goes on; zero thrust is sent
-        e._alert("alarm", f"disarm failed: {exc}")
-
-
