@@ -177,16 +177,21 @@ def test_surge_stuck_full_ahead_on_the_approach_is_turned_80_deg_off_and_never_t
     assert "FAILSAFE" not in [m[1] for m in log.modes]
 
 
-def test_stuck_surge_running_away_from_the_wall_is_cut_at_once_and_taken_up_after_rearm():
-    """Stuck at +33 N astern (against X ahead) at 42.8 s for 17.2 s."""
+def test_stuck_surge_running_away_from_the_wall_is_held_off_it_armed_then_servoing():
+    """Stuck at +33 N astern (against X ahead) at 42.8 s for 17.2 s. Session 17 cut it at
+    once, disarmed, the operator re-arming; a surge fault now never disarms (review 18's
+    finding 2): the evasion's mirror image yaws to 80 deg and holds off the wall within the
+    sonar's reach, and SERVOING takes over when the surge answers again."""
     r = _fly(campaign_run("seed 77 run 7, stuck astern", **RUN_ASTERN), 64.0)
     log, eng = r["log"], r["engine"]
-    (t_alert, _, text), = _surge_alerts(log)
-    assert 42.8 < t_alert < 42.8 + 4.0 and "N astern" in text
-    (t_fs, _, why), = [m for m in log.modes if m[1] == "FAILSAFE"]
-    assert t_fs == t_alert and "pushed astern" in why and "disarmed" in why
-    assert r["x_at"][round(t_fs, 2)][0] < 4.0 and r["thrust_unarmed"] == 0.0
-    assert [m[1] for m in log.modes if m[0] > t_fs] == ["SEARCHING", "SERVOING"]
+    (t_alert, _, text), (t_hold, _, hold) = _surge_alerts(log)
+    assert 42.8 < t_alert < 42.8 + 4.0 and text.endswith("N astern"), text
+    (t_ev, _, why), (t_held, _, _) = [m for m in log.modes if m[1] == "TOO NEAR"]
+    assert t_ev == t_alert and "N astern against X" in why and "yawing to +80 deg" in why
+    assert t_held == t_hold and "not disarmed, holding off the wall" in hold
+    assert "FAILSAFE" not in [m[1] for m in log.modes] and r["thrust_unarmed"] == 0.0
+    assert max(x for x, _ in r["x_at"].values()) < 5.0   # (8 m: the sonar's reach)
+    assert [m[1] for m in log.modes if m[0] > t_held] == ["SERVOING"]
     assert eng.mode == "SERVOING" and r["contacts"] == []
 
 

@@ -241,7 +241,7 @@ def test_a_stage_skipped_outside_its_holds_in_modes_never_holds_in_them():
 
 @pytest.mark.parametrize("scenario, seconds, need, fired", [
     ("full-ahead", 25.0, "surge_fault", {"surge_not_responding"}),
-    ("full-ahead", 25.0, "surge_news", {"surge_not_responding", "evasion_clear_of_wall",
+    ("full-ahead", 25.0, "surge_news", {"surge_not_responding", "evasion_holds_clear",
                                         "evading"}),
     ("full-ahead", 25.0, "not_armed", {"not_armed"}),
     ("wall-end", 330.0, "something_ahead", {"wall_end_ahead"})])
@@ -251,8 +251,8 @@ def test_a_guard_skipped_when_its_needs_gives_none_would_give_none(scenario, sec
     (and the stage's holds) that need ``need`` when it gives None, so each must give None
     then. Judged wherever the walk judges the needs: every such row that leaves the mode and
     the holds, on the tick's own Situation. The surge thruster stuck full ahead from 4.5 m
-    (tests/test_actuator_fault.py: evaded in TOO NEAR, then FAILSAFE and the link disarmed
-    once clear) and wall-end's end of the wall (waves and a 0.03 m/s current) at fix
+    (tests/test_actuator_fault.py: evaded in TOO NEAR, then held off the wall once clear; the
+    link disarmed 5 s before the end) and wall-end's end of the wall (waves and a 0.03 m/s current) at fix
     fidelity; the needs gives its reason on some ticks and the guards named fire only on
     those."""
     from core.clock import run_lockstep
@@ -278,13 +278,19 @@ def test_a_guard_skipped_when_its_needs_gives_none_would_give_none(scenario, sec
         calm_ticks = False   # (the walk's claim, judged on every tick: no calm ticks)
 
     # (full-ahead with ki_x 20: its distance integrator learns the calm within the flight,
-    # 3 of its 1.1 s time constants, so that the surge FAILSAFE cuts once clear)
+    # 3 of its 1.1 s time constants: session 17's surge FAILSAFE cut there; the evasion now
+    # holds off the wall, and the link is disarmed mid-flight for the not-armed guard)
     sc = (parse_scenario(FULL_AHEAD + "\n[gains]\nki_x = 20.0\n", "full-ahead", "test")
           if scenario == "full-ahead" else load_scenario(scenario))
     _, link, cfg = build(sc, 1, fidelity="fix")
     eng = CheckedEngine(link, cfg)
     assert eng.command({"op": "arm"})["ok"]
-    run_lockstep(eng, link, seconds)
+    if need == "not_armed":
+        run_lockstep(eng, link, seconds - 5.0)
+        link.disarm()
+        run_lockstep(eng, link, 5.0)
+    else:
+        run_lockstep(eng, link, seconds)
     assert not [x for x in seen if x[3] and not x[1]]   # a guard firing where its needs did not
     assert any(x[1] for x in seen) and not all(x[1] for x in seen)
     assert {g for _, _, g, fire in seen if fire} >= fired, sorted({x[2:] for x in seen})

@@ -44,6 +44,9 @@ duration_s = 170.0
 FLIGHTS = {"0.1 m/s from 62 s": (62.0, 0.1), "0.2 m/s from 62 s": (62.0, 0.2),
            "0.1 m/s from 70 s": (70.0, 0.1), "0.2 m/s from 70 s": (70.0, 0.2),
            "calm": (0.0, 0.0)}
+#: CI flies the review's 0.1 m/s at the fault, 0.2 m/s after it and the calm (slow: the rest)
+SLOW = ("0.2 m/s from 62 s", "0.1 m/s from 70 s")
+NAMES = [pytest.param(n, marks=pytest.mark.slow) if n in SLOW else n for n in FLIGHTS]
 
 
 def _text(name: str) -> str:
@@ -64,7 +67,7 @@ def flights():
     return FlightPairs(_flight)
 
 
-@pytest.mark.parametrize("name", list(FLIGHTS))
+@pytest.mark.parametrize("name", NAMES)
 def test_stuck_astern_is_never_disarmed_and_holds_off_the_wall_within_the_sonars_reach(
         flights, name):
     r = flights[(name, "tick")]
@@ -87,7 +90,7 @@ def test_stuck_astern_is_never_disarmed_and_holds_off_the_wall_within_the_sonars
     assert alarms[0].startswith("surge not responding at ") and alarms[0].endswith("N astern")
 
 
-@pytest.mark.parametrize("name", list(FLIGHTS))
+@pytest.mark.parametrize("name", NAMES)
 def test_the_flights_in_compiled_stretches_are_the_per_tick_flights(flights, name):
     tick, stretched = flights[(name, "tick")], flights[(name, "stretch")]
     assert stretched["stretched"] > 0

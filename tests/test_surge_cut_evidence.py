@@ -6,9 +6,12 @@ integrator is off with ``ki_x`` 0, cleared by ``set ki_x 0`` and by every disarm
 current under ~0.065 m/s holds less than 1 N: in each case the cut left the vehicle to drift
 onto the wall the sonar still saw (27 contacts with ki_x 0 in 0.1 m/s; 5 in 0.04 m/s; ``set x_d
 1.2`` mid-evasion moved the cut to 1.72 m). Now the evasion holds off the wall with sway and
-yaw by default, and a cut needs ``core.engine.evasion.sea_calm``'s evidence: ki_x > 0, the
+yaw by default, and a cut needed ``core.engine.evasion.sea_calm``'s evidence: ki_x > 0, the
 integrator learnt for 3 of its time constants since it started over, holding less than a
-0.01 m/s current's force. After a cut an alarm each time the fixes put the wall 0.3 m nearer.
+0.01 m/s current's force. Review 18 (finding 2): that evidence dates from before the fault (the
+evasion freezes the integrator), and a current rising after the cut set the drifting vehicle
+onto the wall ("calm, then 0.1 m/s after the cut"; tests/test_surge_astern_current.py): a
+surge fault now never disarms, and the hold's reason words what the integrator said.
 
 Run 203's stuck surge thruster (tests/test_surge_failsafe_current.py's STUCK_IN_CURRENT: stuck
 +10 N at 73.8 s for 60 s) flown tick by tick (the ladder's calm off) and as ``sonarservo run``
@@ -32,7 +35,7 @@ FLIGHTS = {
     "set ki_x 0 at 70 s, 0.1 m/s": (0.1, 2.0, SET_KI_X_0, ""),
     "0.04 m/s": (0.04, 2.0, (), ""),
     "set x_d 1.2 mid-evasion, 0.04 m/s": (0.04, 2.0, SET_X_D, ""),
-    # calm learnt, the cut made; then a current sets the drifting vehicle onto the wall
+    # calm learnt (session 17 cut here); then a current that would set a cut vehicle onto the wall
     "calm, then 0.1 m/s after the cut": (0.0, 2.0, (), """
 [[faults]]
 kind = "current_surge"
@@ -62,10 +65,7 @@ def flights():
     return FlightPairs(_flight)
 
 
-HELD = [name for name in FLIGHTS if not name.startswith("calm")]
-
-
-@pytest.mark.parametrize("name", HELD)
+@pytest.mark.parametrize("name", list(FLIGHTS))
 def test_without_evidence_that_nothing_pushes_the_evasion_holds_off_the_wall(flights, name):
     r = flights[(name, "tick")]
     assert r["contacts"] == 0 and r["closest_m"] > 0.8, (r["contacts"], r["closest_m"])
@@ -74,30 +74,14 @@ def test_without_evidence_that_nothing_pushes_the_evasion_holds_off_the_wall(fli
     assert held, r["modes"]
     if FLIGHTS[name][1] == 0.0 or FLIGHTS[name][2] is SET_KI_X_0:
         assert "nothing tells the sea (the distance integrator is off, ki_x 0)" in held[0]
+    elif name.startswith("calm"):   # (session 17 cut here: review 18's finding 2)
+        assert "nothing pushed it onto the wall before the fault (the distance integrator, " \
+            "learning for " in held[0] and "a sea rising since goes unseen" in held[0], held[0]
     else:
         assert "the sea pushes it onto the wall" in held[0], held[0]
     assert [a for a in r["alerts"] if a[1] == "alarm" and "holding off the wall" in a[2]]
     for t, mode, ack in r["acks"]:
         assert ack["ok"], ack
-
-
-def test_a_calm_sea_is_cut_and_a_current_after_the_cut_is_alarmed_at_each_0_3_m(flights):
-    r = flights[("calm, then 0.1 m/s after the cut", "tick")]
-    (t_cut, why), = [(t, why) for t, m, why in r["modes"] if m == "FAILSAFE"]
-    assert why.startswith("surge not responding for ") and why.endswith(": disarmed"), why
-    assert "nothing pushes it onto the wall (the distance integrator, learning for " in why
-    assert 80.0 < t_cut < 88.0, t_cut
-    t, x, tau = r["t"], r["x"], r["tau"]
-    assert not tau[t > t_cut].any()      # disarmed: zero thrust, the current sets it back
-    x_cut = x[np.searchsorted(t, t_cut)]
-    closing = [(ta, txt) for ta, lv, txt in r["alerts"] if lv == "alarm"
-               and txt.startswith("FAILSAFE: the wall closes after the surge FAILSAFE's cut")]
-    assert len(closing) >= 2, closing
-    first_t = closing[0][0]
-    # within seconds of the wall's 0.3 m (plus the estimate's 2 sigma) nearer than at the cut
-    assert x_cut - 0.6 < x[np.searchsorted(t, first_t)] < x_cut - 0.3, (x_cut, first_t)
-    assert "arm to hold off it again" in closing[0][1]
-    assert [m for tm, m, _ in r["modes"] if tm > t_cut] == []   # no automatic arm
 
 
 @pytest.mark.parametrize("name", list(FLIGHTS))
