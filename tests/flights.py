@@ -425,6 +425,18 @@ def fly_scored(text: str, duration_s: float, how: str = "tick", commands: tuple 
             "acks": acks, "stretched": stats.stretched, "engine": eng}
 
 
+def assert_same_flights(tick: dict, stretched: dict) -> None:
+    """A :func:`fly_scored` flight in compiled stretches is its per-tick flight: the same
+    modes, alarms, contacts, true distance and thrust on every tick (and some stretched)."""
+    assert stretched["stretched"] > 0
+    assert stretched["modes"] == tick["modes"]
+    assert [a for a in stretched["alerts"] if a[1] == "alarm"] == \
+        [a for a in tick["alerts"] if a[1] == "alarm"]
+    assert stretched["contacts"] == tick["contacts"]
+    np.testing.assert_array_equal(stretched["x"], tick["x"])
+    np.testing.assert_array_equal(stretched["tau"], tick["tau"])
+
+
 class FlightPairs(dict):
     """Flights by ``(name, "tick" / "stretch")``, ``fly((name, how))`` each (a module-level
     function: it runs in a worker process), the pair of a name flown in two processes when a

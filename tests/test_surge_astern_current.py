@@ -19,7 +19,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from flights import FlightPairs, fly_scored
+from flights import FlightPairs, assert_same_flights, fly_scored
 from sim.scenario import PAPER_CALM
 
 DURATION_S = 150.0   # (the review's 0.1 m/s contact at 121.7 s; 0.2 m/s sooner)
@@ -92,11 +92,4 @@ def test_stuck_astern_is_never_disarmed_and_holds_off_the_wall_within_the_sonars
 
 @pytest.mark.parametrize("name", NAMES)
 def test_the_flights_in_compiled_stretches_are_the_per_tick_flights(flights, name):
-    tick, stretched = flights[(name, "tick")], flights[(name, "stretch")]
-    assert stretched["stretched"] > 0
-    assert stretched["modes"] == tick["modes"]
-    assert [a for a in stretched["alerts"] if a[1] == "alarm"] == \
-        [a for a in tick["alerts"] if a[1] == "alarm"]
-    assert stretched["contacts"] == tick["contacts"] == 0
-    np.testing.assert_array_equal(stretched["x"], tick["x"])
-    np.testing.assert_array_equal(stretched["tau"], tick["tau"])
+    assert_same_flights(flights[(name, "tick")], flights[(name, "stretch")])

@@ -19,10 +19,9 @@ flies it (compiled stretches between events), scored on the true state.
 """
 from __future__ import annotations
 
-import numpy as np
 import pytest
 
-from flights import FlightPairs, fly_scored
+from flights import FlightPairs, assert_same_flights, fly_scored
 from test_surge_failsafe_current import STUCK_IN_CURRENT
 
 DURATION_S = 160.0   # (the 0.04 m/s cut's drift touched the wall at 151 s)
@@ -86,11 +85,4 @@ def test_without_evidence_that_nothing_pushes_the_evasion_holds_off_the_wall(fli
 
 @pytest.mark.parametrize("name", list(FLIGHTS))
 def test_the_flights_in_compiled_stretches_are_the_per_tick_flights(flights, name):
-    tick, stretched = flights[(name, "tick")], flights[(name, "stretch")]
-    assert stretched["stretched"] > 0
-    assert stretched["modes"] == tick["modes"]
-    assert [a for a in stretched["alerts"] if a[1] == "alarm"] == \
-        [a for a in tick["alerts"] if a[1] == "alarm"]
-    assert stretched["contacts"] == tick["contacts"]
-    np.testing.assert_array_equal(stretched["x"], tick["x"])
-    np.testing.assert_array_equal(stretched["tau"], tick["tau"])
+    assert_same_flights(flights[(name, "tick")], flights[(name, "stretch")])

@@ -14,9 +14,11 @@ contacts), and the cut's alarm could not help, for a disarmed vehicle may be pow
 by the operator's arm ("disarmed means zero thrust"). Only an unpowered drift would show the
 sea, and then nothing may act on it. So the operator's arm is kept: pushed ahead, the evasion
 holds off the wall with sway and yaw until the surge responds again (:func:`evasion_holds_clear`,
-whatever the integrator said); pushed astern (running away from the wall), the alarm says so and
-the ladder goes on (:func:`surge_pushed_astern`). :func:`sea_calm` and :func:`sea_may_push` now
-word what the integrator said in those reasons.
+whatever the integrator said); pushed astern (running away from the wall), its mirror image
+(:func:`surge_pushed_astern_evades`: left to the ladder, the vehicle ran out of the sonar's reach
+and 0.2 m/s set it back onto the wall). :func:`sea_calm` and :func:`sea_may_push` now word what
+the integrator said in those reasons. What a powered stuck thruster still does: it carries the
+vehicle along the wall, into the side wall of a tank (docs/SCENARIOS.md).
 """
 from __future__ import annotations
 
@@ -330,13 +332,6 @@ def _pushed_astern(e, s: Situation) -> bool:
             and e.surge_monitor.direction < 0)
 
 
-def _astern_summary(e, s: Situation) -> str:
-    """The astern fault's figures, for its reasons."""
-    m = e.surge_monitor
-    return (f"surge not responding at {s.est.x:.2f} m from the wall: {m.summary()} "
-            f"for {m.config.detect_s:g} s; about {m.command_N + m.residual_N:+.0f} N astern")
-
-
 @guard
 def surge_pushed_astern(e, s: Situation) -> str | None:
     """The surge monitor's fault pushed astern (:func:`_pushed_astern`) while the sonar
@@ -345,8 +340,12 @@ def surge_pushed_astern(e, s: Situation) -> str | None:
     from the wall, if the fault is real)."""
     if s.surge_event != "fault" or not _pushed_astern(e, s):   # (no fault: the tick's rule)
         return None
-    why = sonar_disagrees(e, s)
-    return None if why is None else f"{_astern_summary(e, s)}; {why}"
+    why, m = sonar_disagrees(e, s), e.surge_monitor
+    if why is None:
+        return None
+    return (f"surge not responding at {s.est.x:.2f} m from the wall: {m.summary()} "
+            f"for {m.config.detect_s:g} s; about {m.command_N + m.residual_N:+.0f} N astern; "
+            f"{why}")
 
 
 @guard
