@@ -80,6 +80,28 @@ GAIN_BOUNDS: dict[str, tuple[float, float]] = {
 INTEGRAL_BAND = (0.3, 0.05, 0.2)
 #: ... and each integral force is clipped to this fraction of its axis' actuator limit
 INTEGRAL_LIMIT_FRACTION = 0.25
+#: The along-wall speed's band has a way out that the other two have not. The band keeps an
+#: approach (a distance or depth error that is large because the vehicle is still getting
+#: there) from winding the integrators up; along the wall there is no approach: a speed error
+#: that stays beyond the band is a steady push the proportional loop cannot answer, a current
+#: along the wall (eq. 8's feed-forward damps the ground speed, the water moves: the sway
+#: loop leaves ``Yv c / (kv + Yv)`` ~ 0.6 c, 0.06 m/s in 0.1 m/s, beyond the band for good:
+#: campaign #841 ran at 0.09 m/s against 0.025 asked). So the along-wall error's low-pass
+#: over this time constant, s, is the evidence of a current: while it is beyond the band the
+#: speed integrator runs on the whole error, conditional on saturation alone (the
+#: integrator's own time constant then takes the error back within the band, where the band
+#: would have let it run anyway; a current that stops is unwound at the error's own rate).
+#: Without that evidence the rule is the band's alone, so that a run in calm water or in
+#: waves alone integrates to the bit as it did (check4). 10 s: the paper's waves (1.5 s)
+#: swing the error by up to 0.37 m/s, a 300 s run's low-pass stays within 0.031 m/s (calm:
+#: 0.022; with 5 s, 0.049: too near the band).
+ALONG_WALL_STEADY_S = 10.0
+#: ... and the along-wall integral force is clipped to this fraction of the sway limit, not
+#: INTEGRAL_LIMIT_FRACTION: holding the paper's 0.025 m/s against a 0.2 m/s current takes
+#: ~8 N of the 20 N (the damping of 0.175-0.225 m/s through the water; 5 N held the vehicle
+#: at 0.09 m/s and -0.04 m/s). The force points along the wall, never at it, and a current
+#: that stops leaves at most this push, unwound at the error's rate.
+ALONG_WALL_LIMIT_FRACTION = 0.6
 
 
 def _saturation_flags(bits: int) -> np.ndarray:
@@ -673,8 +695,9 @@ def saturate(tau: np.ndarray, tau_max: np.ndarray) -> tuple[np.ndarray, np.ndarr
 
 
 @njit(cache=True)
-def integral_action(I: np.ndarray, fi: np.ndarray, sat: np.ndarray, errors: tuple, dt: float,
-                    ki: tuple, tau_max: np.ndarray, axes: tuple) -> None:
+def integral_action(I: np.ndarray, fi: np.ndarray, sat: np.ndarray, steady: np.ndarray,
+                    errors: tuple, dt: float, ki: tuple, tau_max: np.ndarray,
+                    axes: tuple) -> None:
     """The integral action's integrators advanced by one tick, in place (not in the paper:
     :class:`WallFollower`'s docstring): conditional integration with a clamp.
 
@@ -682,6 +705,11 @@ def integral_action(I: np.ndarray, fi: np.ndarray, sat: np.ndarray, errors: tupl
     force are 0; else ``I[k] += e_k dt`` while ``axes[k]``, ``dt > 0``, ``|e_k| <`` the axis'
     :data:`INTEGRAL_BAND` and the axis was not saturated this tick (``sat[k]``), then ``I[k]``
     is clipped to ``+-INTEGRAL_LIMIT_FRACTION tau_max[k] / ki[k]`` and ``fi[k] = ki[k] I[k]``.
+    The along-wall speed (k = 1) also keeps the low-pass of its error, ``steady[0]`` (time
+    constant :data:`ALONG_WALL_STEADY_S`, on every tick its axis integrates, a finite
+    error); while that is beyond the band (a current along the wall: the comment of
+    :data:`ALONG_WALL_STEADY_S`) its integrator runs on any error, its axis not saturated;
+    its clamp is :data:`ALONG_WALL_LIMIT_FRACTION`'s.
 
     Parameters
     ----------
@@ -691,6 +719,8 @@ def integral_action(I: np.ndarray, fi: np.ndarray, sat: np.ndarray, errors: tupl
         ``ki I``, N (the force added is ``-J1^T fi``, at CO); updated.
     sat : ndarray of bool (or of 1.0 / 0.0), shape (3,)
         X, Y, Z clipped this tick (:func:`saturate`): those axes hold.
+    steady : ndarray, shape (1,)
+        The along-wall speed error's low-pass, m/s; updated.
     errors : tuple of 3 floats
         (e_x in {I} sign, m; e_ydot, m/s; e_z, m). (A NaN fails the band test.)
     dt : float
@@ -708,9 +738,15 @@ def integral_action(I: np.ndarray, fi: np.ndarray, sat: np.ndarray, errors: tupl
             fi[k] = 0.0
             continue
         e = errors[k]
-        if axes[k] and dt > 0.0 and abs(e) < INTEGRAL_BAND[k] and not sat[k]:
+        band = INTEGRAL_BAND[k]
+        inside = abs(e) < band
+        if k == 1 and axes[k] and dt > 0.0 and math.isfinite(e):
+            steady[0] += (e - steady[0]) * (dt / (ALONG_WALL_STEADY_S + dt))
+            inside = inside or abs(steady[0]) >= band   # a current along the wall: no band
+        if axes[k] and dt > 0.0 and inside and not sat[k]:
             I[k] += e * dt
-        lim = INTEGRAL_LIMIT_FRACTION * tau_max[k] / ki[k]
+        frac = ALONG_WALL_LIMIT_FRACTION if k == 1 else INTEGRAL_LIMIT_FRACTION
+        lim = frac * tau_max[k] / ki[k]
         i_k = I[k]
         i_k = i_k if i_k > -lim else -lim   # min(lim, max(-lim, I)), as Python's min and max
         I[k] = i_k if i_k < lim else lim
@@ -739,8 +775,9 @@ def law_constants(model: NominalModel, gains: Gains, lever_x: float, v_max: floa
 
 #: where each part of the follower's array (:attr:`WallFollower._work`, the compiled tick's
 #: ``work``) sits: the integrals I, the forces fi, the saturation sat (1.0 / 0.0) of the
-#: integrators; the tick's tau_raw and f_I
-_WORK_I, _WORK_FI, _WORK_SAT, _WORK_RAW, _WORK_F_I, _WORK_N = 0, 3, 6, 9, 13, 16
+#: integrators and the along-wall error's low-pass (:func:`integral_action`'s ``steady``);
+#: the tick's tau_raw and f_I
+_WORK_I, _WORK_FI, _WORK_SAT, _WORK_STEADY, _WORK_RAW, _WORK_F_I, _WORK_N = 0, 3, 6, 9, 10, 14, 17
 
 
 #: the compiled tick's one signature (given: a caller's int converts, nothing compiles again
@@ -803,9 +840,9 @@ def control_tick(x: float, psi: float, z: float, phi: float, theta: float, u: fl
         Estimated body velocity at CO (m/s) and yaw rate (rad/s).
     x_d, z_d, psi_d, ydot_d : float
         The setpoint this tick flies to (m, m, rad, m/s).
-    work : ndarray, shape (16,)
+    work : ndarray, shape (17,)
         The follower's array (:attr:`WallFollower._work`), at the offsets ``_WORK_*``: the
-        integrators' state, updated in place, ``I``, ``fi`` and ``sat`` of
+        integrators' state, updated in place, ``I``, ``fi``, ``sat`` and ``steady`` of
         :func:`integral_action` (``sat`` 1.0 where X, Y, Z were clipped, 0.0 where not;
         it takes this tick's saturation of X, Y, Z); then written, ``tau_raw`` (4: the
         unsaturated X, Y, Z (N), N (N m)) and ``f_I`` (3: the integral force this tick's
@@ -846,7 +883,8 @@ def control_tick(x: float, psi: float, z: float, phi: float, theta: float, u: fl
     k_dyn = (law[_LAW_DYN], law[_LAW_DYN + 1], law[_LAW_DYN + 2], law[_LAW_DYN + 3])
     k_i = (law[_LAW_KI], law[_LAW_KI + 1], law[_LAW_KI + 2])
     lever_x, v_max = law[_LAW_LEVER], law[_LAW_VMAX]
-    I, fi, sat = work[_WORK_I:_WORK_FI], work[_WORK_FI:_WORK_SAT], work[_WORK_SAT:_WORK_RAW]
+    I, fi, sat = work[_WORK_I:_WORK_FI], work[_WORK_FI:_WORK_SAT], work[_WORK_SAT:_WORK_STEADY]
+    steady = work[_WORK_STEADY:_WORK_RAW]
     tau_raw, f_I = work[_WORK_RAW:_WORK_F_I], work[_WORK_F_I:_WORK_N]
     e_x = -(x - x_d)                                # {I} coordinate error (X_I = -x)
     e_z = z - z_d
@@ -871,7 +909,8 @@ def control_tick(x: float, psi: float, z: float, phi: float, theta: float, u: fl
         flags |= saturated[k] << k
     sat[0], sat[1], sat[2] = saturated[0], saturated[1], saturated[2]
     if dt > 0.0:
-        integral_action(I, fi, sat, (e_x, e_ydot, e_z), dt, k_i, tau_max, (True, True, True))
+        integral_action(I, fi, sat, steady, (e_x, e_ydot, e_z), dt, k_i, tau_max,
+                        (True, True, True))
     if not math.isnan(seg_t):   # the tick into the journal's segment, as the engine sends it
         sent = tau if thrust_sent(tau, thrust_on) else np.zeros(4)
         segment_update(seg, seg_t, x - x_d, math.degrees(e_psi), e_z, e_ydot, sent, flags != 0)
@@ -1064,7 +1103,10 @@ class WallFollower:
     only while its error is inside :data:`INTEGRAL_BAND` and its axis was not saturated on
     the previous tick, and its force is clipped to :data:`INTEGRAL_LIMIT_FRACTION` of that
     axis' limit (conditional integration with a clamp: no wind-up on the approach or against
-    saturation). :meth:`reset_integral` clears them; a gain set to 0 clears its integrator.
+    saturation); the along-wall speed's also beyond its band while its error's low-pass says
+    a current holds it there (:data:`ALONG_WALL_STEADY_S`; its clamp
+    :data:`ALONG_WALL_LIMIT_FRACTION`'s).
+    :meth:`reset_integral` clears them (and that low-pass); a gain set to 0 clears its integrator.
     ``step`` without ``dt`` (as the closed-loop tests of the paper's eq. 8 call it) leaves
     them at zero.
     """
@@ -1082,7 +1124,8 @@ class WallFollower:
         w = self._work = np.zeros(_WORK_N)
         self._I = w[_WORK_I:_WORK_FI]        # integrals of e_x (m s), e_ydot (m), e_z (m s)
         self._fi = w[_WORK_FI:_WORK_SAT]     # ki * I, N: the force added is -J1^T of it, at CO
-        self._sat = w[_WORK_SAT:_WORK_RAW]   # X, Y, Z saturated on the last tick (1.0, 0.0)
+        self._sat = w[_WORK_SAT:_WORK_STEADY]   # X, Y, Z saturated on the last tick (1.0, 0.0)
+        self._steady = w[_WORK_STEADY:_WORK_RAW]   # the along-wall error's low-pass, m/s
         self._tau_raw = w[_WORK_RAW:_WORK_F_I]   # the last tick's tau_raw (4,) and f_I (3,)
         self._f_I = w[_WORK_F_I:_WORK_N]
         # (the Gains, their (kinematic, dynamic, integral); the model, the approach bound and
@@ -1144,13 +1187,15 @@ class WallFollower:
         lists of floats and bools, the force an array)."""
         return {"_setpoint": self._setpoint, "_gains": self._gains, "_I": self._I.tolist(),
                 "_fi": self._fi.copy(), "_sat": [s != 0.0 for s in self._sat.tolist()],
-                "integral_from": self.integral_from}
+                "_steady": float(self._steady[0]), "integral_from": self.integral_from}
 
     def restore(self, state: dict) -> None:
         """Take back what :meth:`state` gave (the integrators into their one array)."""
         for k, v in state.items():
             if k == "_I" or k == "_fi":
                 getattr(self, k)[:] = np.asarray(v, dtype=float)
+            elif k == "_steady":
+                self._steady[0] = float(v)
             elif k == "_sat":
                 self._sat[:] = [1.0 if s else 0.0 for s in v]
             else:
@@ -1174,7 +1219,7 @@ class WallFollower:
         """Advance the integrators by ``dt`` (s) with ``errors`` = (e_x in {I} sign, m;
         e_ydot, m/s; e_z, m), only on ``axes`` and within the band (see the class docstring),
         then recompute the clipped integral force (:func:`integral_action`, compiled)."""
-        integral_action(self._I, self._fi, self._sat,
+        integral_action(self._I, self._fi, self._sat, self._steady,
                         (float(errors[0]), float(errors[1]), float(errors[2])), float(dt),
                         self._gain_tuples()[2], self._model.tau_max,
                         (bool(axes[0]), bool(axes[1]), bool(axes[2])))

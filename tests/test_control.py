@@ -460,8 +460,9 @@ def test_compiled_laws_equal_their_numpy_form_to_the_bit():
         # one whole tick: the numpy forms composed as WallFollower.step composed them
         f_I = rng.normal(scale=2.0, size=3)
         u, v, w, r = rng.normal(scale=0.3, size=4).tolist()
-        # the follower's array: integrators (dt 0: they hold), then tau_raw and f_I written
-        work = np.concatenate((np.zeros(3), -f_I, np.zeros(3), np.full(7, np.nan)))
+        # the follower's array: integrators and the along-wall error's low-pass (dt 0: they
+        # hold), then tau_raw and f_I written
+        work = np.concatenate((np.zeros(3), -f_I, np.zeros(4), np.full(7, np.nan)))
         # the state whose errors the tick computes: e_x = -(x - x_d), e_z, e_psi wrapped
         x_d, z_d, psi_d = 2.5, 0.75, float(rng.uniform(-0.5, 0.5))
         x, z = x_d - e_x, z_d + e_z
@@ -470,7 +471,7 @@ def test_compiled_laws_equal_their_numpy_form_to_the_bit():
         flags, e_x_op, e_psi_t, e_z_t, e_ydot, nd, ndd = control_tick(
             x, psi, z, phi, theta, u, v, w, r, x_d, z_d, psi_d, ydot_d, work,
             law_constants(model, g, l, 0.0), 0.0, tau, NO_SEGMENT, math.nan, False)
-        tau_raw, f_used = work[9:13], work[13:16]
+        tau_raw, f_used = work[10:14], work[14:17]
         assert (e_x_op, e_psi_t, e_z_t) == (x - x_d, e_psi, e_z)
         assert e_ydot == float(R[1] @ np.array([u, v, w])) - ydot_d   # eq. 2's row, CO's
         sat = SATURATION_FLAGS[flags]
@@ -494,19 +495,26 @@ def test_compiled_laws_equal_their_numpy_form_to_the_bit():
         assert _J1T_times(J1_of(phi, theta, psi), f_I) == tuple((R.T @ f_I).tolist())
 
 
-def _integrate_python(I, fi, sat, errors, dt, ki, tau_max, axes):
-    """The integrators as they were written in Python before they were compiled (issue 25):
-    the reference :func:`core.control.integral_action` must equal to the bit."""
-    from core.control import INTEGRAL_BAND, INTEGRAL_LIMIT_FRACTION
+def _integrate_python(I, fi, sat, steady, errors, dt, ki, tau_max, axes):
+    """The integrators as they were written in Python before they were compiled (issue 25),
+    with the along-wall speed's way out of its band in a current (session 18): the reference
+    :func:`core.control.integral_action` must equal to the bit."""
+    from core.control import (ALONG_WALL_LIMIT_FRACTION, ALONG_WALL_STEADY_S, INTEGRAL_BAND,
+                              INTEGRAL_LIMIT_FRACTION)
     for k in range(3):
         if ki[k] <= 0.0:
             I[k] = 0.0
             fi[k] = 0.0
             continue
         e = float(errors[k])
-        if axes[k] and dt > 0.0 and abs(e) < INTEGRAL_BAND[k] and not sat[k]:
+        inside = abs(e) < INTEGRAL_BAND[k]
+        if k == 1 and axes[k] and dt > 0.0 and math.isfinite(e):
+            steady[0] += (e - steady[0]) * (dt / (ALONG_WALL_STEADY_S + dt))
+            inside = inside or abs(steady[0]) >= INTEGRAL_BAND[k]
+        if axes[k] and dt > 0.0 and inside and not sat[k]:
             I[k] += e * dt
-        lim = INTEGRAL_LIMIT_FRACTION * tau_max[k] / ki[k]
+        frac = ALONG_WALL_LIMIT_FRACTION if k == 1 else INTEGRAL_LIMIT_FRACTION
+        lim = frac * tau_max[k] / ki[k]
         I[k] = min(lim, max(-lim, I[k]))
         fi[k] = ki[k] * I[k]
 
@@ -521,43 +529,49 @@ def test_compiled_integrators_equal_their_python_form_to_the_bit_over_a_run_of_t
     rng = np.random.default_rng(2525)
     model = NominalModel.from_params()
     tm = model.tau_max
-    clamped = [False, False, False]
+    clamped, out_of_band = [False, False, False], [False]
     for run in range(30):
         g = Gains(ki_y=0.0) if run % 3 == 0 else Gains(ki_x=40.0, ki_y=30.0, ki_z=45.0)
-        I, fi, sat = np.zeros(3), np.zeros(3), np.zeros(3, bool)
-        I_py, fi_py, sat_py = [0.0] * 3, [0.0] * 3, [False] * 3
+        I, fi, sat, steady = np.zeros(3), np.zeros(3), np.zeros(3, bool), np.zeros(1)
+        I_py, fi_py, sat_py, steady_py = [0.0] * 3, [0.0] * 3, [False] * 3, [0.0]
         for _ in range(400):
             errors = tuple((rng.normal(scale=[0.2, 0.04, 0.15]) * rng.choice([1.0, 3.0], p=[0.8, 0.2], size=3)).tolist())
+            if run % 3 == 1:   # a current along the wall: the error's low-pass beyond the band
+                errors = (errors[0], errors[1] + 0.08 * (1.0 if run % 2 else -1.0), errors[2])
             if rng.uniform() < 0.02:
                 errors = (math.nan, errors[1], errors[2])
             sat_now = (rng.uniform(size=3) < 0.1).tolist()
             axes = (True, True, True) if rng.uniform() < 0.8 else (False, False, True)
             sat[:], sat_py[:] = sat_now, sat_now
-            integral_action(I, fi, sat, errors, 0.5, g.integral, tm, axes)
-            _integrate_python(I_py, fi_py, sat_py, errors, 0.5, g.integral, tm.tolist(), axes)
-            assert I.tolist() == I_py and fi.tolist() == fi_py
+            integral_action(I, fi, sat, steady, errors, 0.5, g.integral, tm, axes)
+            _integrate_python(I_py, fi_py, sat_py, steady_py, errors, 0.5, g.integral,
+                              tm.tolist(), axes)
+            assert I.tolist() == I_py and fi.tolist() == fi_py and steady.tolist() == steady_py
             for k in range(3):
-                clamped[k] |= g.integral[k] > 0.0 and abs(fi_py[k]) == 0.25 * float(tm[k])
+                frac = 0.6 if k == 1 else 0.25   # (ALONG_WALL_LIMIT_FRACTION on the speed axis)
+                clamped[k] |= g.integral[k] > 0.0 and abs(fi_py[k]) == frac * float(tm[k])
         # the whole tick: the command uses -fi of before, then the integrators advance
         # 5 cm too near, 3 cm too shallow, moving along the wall at 0.035 m/s for 0.025
         x, x_d, z, z_d, psi = 2.45, 2.5, 0.72, 0.75, 0.1
         fi_before, I_py, fi_py = fi.copy(), I.tolist(), fi.tolist()
         tau = np.empty(4)
-        work = np.concatenate((I, fi, sat.astype(float), np.zeros(7)))
+        steady_py = steady.tolist()
+        work = np.concatenate((I, fi, sat.astype(float), steady, np.zeros(7)))
         flags, _, _, e_z, e_ydot, _, _ = control_tick(
             x, psi, z, 0.0, 0.0, 0.035 * math.sin(psi), 0.035 * math.cos(psi), 0.0, 0.0, x_d,
             z_d, 0.09, 0.025, work, law_constants(model, g, 0.35, 0.0), 0.02, tau,
             NO_SEGMENT, math.nan, False)
-        I, fi, tau_raw, f_I = work[0:3], work[3:6], work[9:13], work[13:16]
+        I, fi, steady, tau_raw, f_I = work[0:3], work[3:6], work[9:10], work[10:14], work[14:17]
         e_x = -(x - x_d)
         assert e_z == z - z_d and e_ydot == pytest.approx(0.01, abs=1e-15)
         assert f_I.tolist() == (-fi_before).tolist()
         saturated = np.abs(tau_raw) > tm
         assert flags == sum(1 << k for k in range(4) if saturated[k])
-        _integrate_python(I_py, fi_py, saturated.tolist()[:3], (e_x, e_ydot, e_z), 0.02,
-                          g.integral, tm.tolist(), (True, True, True))
-        assert I.tolist() == I_py and fi.tolist() == fi_py
-    assert all(clamped)
+        _integrate_python(I_py, fi_py, saturated.tolist()[:3], steady_py, (e_x, e_ydot, e_z),
+                          0.02, g.integral, tm.tolist(), (True, True, True))
+        assert I.tolist() == I_py and fi.tolist() == fi_py and steady.tolist() == steady_py
+        out_of_band[0] |= run % 3 == 1 and abs(steady_py[0]) >= 0.05
+    assert all(clamped) and out_of_band[0]
 
 
 def test_eq7_approach_bounded_at_v_max_and_its_rate_drops_the_kx_term():

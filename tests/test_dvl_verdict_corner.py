@@ -22,7 +22,9 @@ from sim.scenario import BUILTINS, parse_scenario
 
 TANK_CURRENT = parse_scenario(BUILTINS["tank-circuit"] + "\n[current]\nspeed_mps = 0.1\n"
                               "direction_deg = 0.0\n", "tank-current", "test")
-DURATION = 60.0   # the first corner at ~36 s; the verdict came at 37.5 s (seeds 1-3)
+#: the first corner at 64-74 s (seeds 1-3; session 18: the along-wall loop holds the asked
+#: speed in the current, before it was carried there by ~36 s); the verdict came at 37.5 s
+DURATION = 100.0
 
 
 def _fly(task: tuple) -> dict:

@@ -128,9 +128,9 @@ NOT_STATE: dict[str, dict[str, tuple[str, str]]] = {
         "_model": (CONFIG, "EngineConfig.model"),
         "approach_speed_mps": (CONFIG, "EngineConfig.approach_speed_mps"),
         "_k": (DERIVED, "the gains in force as the compiled laws take them, kept by identity"),
-        "_work": (DERIVED, "_I, _fi and _sat in one array (those three are its views), and "
-                           "the last tick's raw thrust and integral force (the engine's state "
-                           "holds them)"),
+        "_work": (DERIVED, "_I, _fi, _sat and _steady in one array (those four are its "
+                           "views), and the last tick's raw thrust and integral force (the "
+                           "engine's state holds them)"),
         "_tau_raw": (DERIVED, "a view of _work: the last tick's raw thrust"),
         "_f_I": (DERIVED, "a view of _work: the last tick's integral force"),
     },
@@ -403,7 +403,7 @@ def snapshot(engine: Any) -> EngineState:
 #: restores (a state of its time: a false corner's confirmation and revert, session 15)
 ADDED_SINCE = {"engine": {"_corner_run": None, "_pre_turn": None, "_detector_change": None,
                           "_end_hold": None, "_cut_watch": None, "_link_faults": ()},
-               "follower": {"integral_from": math.nan},
+               "follower": {"integral_from": math.nan, "_steady": 0.0},
                "detector._gate": {"_gated": []},
                "fusion": {"_dvl_against_run": 0.0, "_dvl_against_t": 0.0,
                           "_dvl_against_rate": 0.0, "_dvl_ref_t": 0.0, "_dvl_ref_d": 0.0,

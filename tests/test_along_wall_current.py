@@ -1,0 +1,127 @@
+"""SERVOING's along-wall loop holds the asked speed against a current along the wall
+(core.control ``integral_action``, :data:`core.control.ALONG_WALL_STEADY_S`): the
+proportional sway loop leaves ~0.6 of the current as a speed error, beyond the integrator's
+band (:data:`core.control.INTEGRAL_BAND`), and before session 18 the integrator never ran
+(campaign #841: 0.09 m/s against 0.025 asked); now the error's low-pass is the evidence of a
+current and the integrator runs out of the band, clipped to it.
+
+The paper's waves, the paper's 0.025 m/s along the wall and a steady current along it of 0.1
+and 0.2 m/s, both ways, at fix fidelity: once tick by tick (``Engine.tick``), once through the
+compiled stretch (``Engine.quiet_tick`` between the frames), the two the same tick for tick.
+From ``SETTLED_S`` after SERVOING began, the vehicle's true along-wall speed, averaged over each
+``WINDOW_S`` (the waves' 1.5 s swing out of it), is within ``TOL_MPS`` of the asked; never
+nearer than 1 m to the wall, never in LOST WALL; the integral force stays within its clamp.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from flights import Polled, quiet_step
+from core.control import ALONG_WALL_LIMIT_FRACTION
+from core.engine import Engine
+from core.modes import LOST_WALL, SERVOING
+from sim.scenario import PAPER_WAVES, build, parse_scenario
+from sim.truth import true_wall_state
+
+#: the flight, s; the current along the wall, m/s (+: the way ydot_d > 0 goes, the wall's {I} y)
+SECONDS = 200.0
+CURRENTS = (0.1, -0.1, 0.2, -0.2)
+#: from SERVOING's start (the approach is flown in it) to the speed held, s: the evidence of
+#: the current comes within 5-20 s, then the integrator's slow pole ``ki_y / (kv + D')``,
+#: D' the slope of the water's damping at the speed through it, takes the error on: ~25 s in
+#: 0.1 m/s, ~40 s against 0.2 m/s (its 10 N at the flight's end; the means of
+#: -0.2's windows 0.0163 m/s from 120 s, 0.0225 at 195 s)
+SETTLED_S = 120.0
+#: the averaging window (the waves' swing out of it), s, and the bound on its mean, m/s
+WINDOW_S = 15.0
+TOL_MPS = 0.01
+
+
+def scenario(current: float):
+    """The paper's waves, a steady current along the wall from the start."""
+    text = PAPER_WAVES.replace("duration_s = 120.0", f"duration_s = {SECONDS}") + f"""
+[current]
+speed_mps = {abs(current)}
+direction_deg = {90.0 if current > 0 else 270.0}
+"""
+    return parse_scenario(text, f"along-wall-current-{current:+g}",
+                          "tests/test_along_wall_current.py")
+
+
+def fly(current: float, quiet: bool, seed: int = 3):
+    """The flight (``quiet``: through the compiled stretch between frames); returns (each
+    tick's record: t, mode, reason, tau, the integral force; the true along-wall speed, m/s;
+    the true distance to the wall, m; the engine)."""
+    sim, link, cfg = build(scenario(current), seed, "fix")
+    polled = Polled(link)
+    eng = Engine(polled, cfg)
+    assert eng.command({"op": "arm"})["ok"]
+    wall = sim.world.walls[0]
+    rows = np.zeros((16, 8))
+    records, speeds, dists = [], [], []
+    for _ in range(int(round(SECONDS / cfg.period_s))):
+        link.advance(cfg.period_s)
+        if quiet:
+            rows, _ = quiet_step(eng, polled, rows)
+        else:
+            eng.tick()
+        records.append((eng.t, eng.mode, eng.mode_reason, eng.tau.tolist(),
+                        eng.follower.integral_force.tolist()))
+        x, _, _, ydot = true_wall_state(sim.eta, sim.nu, wall)
+        speeds.append(ydot)
+        dists.append(x)
+    return records, np.array(speeds), np.array(dists), eng
+
+
+_FLIGHTS: dict = {}
+
+
+def flight(current: float, quiet: bool):
+    key = (current, quiet)
+    if key not in _FLIGHTS:
+        _FLIGHTS[key] = fly(current, quiet)
+    return _FLIGHTS[key]
+
+
+def window_means(speeds: np.ndarray, k0: int, period: float) -> np.ndarray:
+    """The mean true along-wall speed over each WINDOW_S from tick ``k0`` on, m/s."""
+    n = int(round(WINDOW_S / period))
+    tail = speeds[k0:]
+    tail = tail[:len(tail) // n * n]
+    return tail.reshape(-1, n).mean(axis=1)
+
+
+def assert_holds_speed(records, speeds, dists, eng):
+    modes = [r[1] for r in records]
+    assert SERVOING in modes, "never servoed"
+    k0 = modes.index(SERVOING)
+    assert LOST_WALL not in modes[k0:], [m for m in eng.alerts if "LOST" in m["text"]][:3]
+    assert all(m == SERVOING for m in modes[k0:]), sorted(set(modes[k0:]))
+    per = eng.config.period_s
+    settled = k0 + int(round(SETTLED_S / per))
+    assert settled < len(records) - int(round(2 * WINDOW_S / per)), "too little of it servoed"
+    means = window_means(speeds, settled, per)
+    asked = eng.follower.setpoint.ydot_d
+    assert np.max(np.abs(means - asked)) <= TOL_MPS, (asked, means.round(4).tolist())
+    assert np.min(dists) >= 1.0, float(np.min(dists))
+    lim = ALONG_WALL_LIMIT_FRACTION * float(eng.follower.model.tau_max[1])
+    f_y = np.array([r[4][1] for r in records])
+    assert np.max(np.abs(f_y)) <= lim + 1e-12
+    return f_y
+
+
+@pytest.mark.parametrize("current", CURRENTS)
+def test_servoing_holds_the_asked_speed_in_a_current_tick_by_tick(current):
+    f_y = assert_holds_speed(*flight(current, False))
+    assert f_y[-1] * current < 0.0   # the integral force holds against the current
+
+
+@pytest.mark.parametrize("current", CURRENTS)
+def test_servoing_holds_the_asked_speed_in_a_current_through_the_stretch_as_tick_by_tick(current):
+    got = flight(current, True)
+    assert_holds_speed(*got)
+    ref = flight(current, False)
+    for i, (a, b) in enumerate(zip(ref[0], got[0])):
+        assert a == b, f"tick {i} (t = {a[0]:.2f} s) differs"
+    assert np.array_equal(ref[1], got[1])
