@@ -47,7 +47,8 @@ WALL END   the visible wall ends within ``wall_end_lookahead_m`` (1.5 m) in the 
            row at 2 Hz, whatever a fix is: a frame, a Ping360 sweep), or a wall across the
            way is within it and is not turned: eqs. 7-8 holding x_d, psi_d, z_d and the end
            0.2 m inside the look-ahead, the along-wall speed ``k_x e`` plus the integral of e
-           over the fixes (``k_x^2/4``, within 0.5 m/s: a current along the wall is held; e
+           over the fixes (``k_x / (4 tau_v)``, tau_v the speed loop's lag; within 0.5 m/s:
+           a current along the wall is held, the speed loop's integrator beyond its band; e
            carried on the DVL's travel when a fix sees no end) (``wall_end_action`` "hold");
            "reverse" changes the sign of the
            operator's ``ydot_d`` and goes on; "turn" turns a corner there if there is one.
@@ -585,7 +586,7 @@ TRANSITIONS: tuple[Transition, ...] = (
                settles=True, level='info', alert_text='{reason}', needs='something_ahead'),
     Transition((M.SERVOING,), M.WALL_END, 'wall',
                when='the fixes see the wall end within `wall_end_lookahead_m` (1.5 m) ahead, each within 0.3 m of the one before, for `wall_end_seen_s` (0.9 s from the first to the latest on their capture times: 3 fixes in a row at 2 Hz, the first and third 1.0 s apart; with a Ping360 a fix is a sweep of any length) (not where a corner ahead will be turned)',
-               does='eqs. 7-8 holding x_d, psi_d, z_d and the end 0.2 m inside the look-ahead, against a current along the wall by the integral of its error over the fixes (`wall_end_action` "hold"); "turn": a corner there is turned',
+               does='eqs. 7-8 holding x_d, psi_d, z_d and the end 0.2 m inside the look-ahead, against a current along the wall by the integral of its error over the fixes and the own integrator of the along-wall speed loop (run beyond its band while the 10 s low-pass of its error is: `core.control.ALONG_WALL_STEADY_S`) (`wall_end_action` "hold"); "turn": a corner there is turned',
                sketch='wall end <= 1.5 m ahead for 0.9 s of fixes: hold x_d, psi_d, z_d', guard='wall_end_ahead',
                settles=True, needs='something_ahead'),
     Transition((M.WALL_END,), M.SERVOING, 'wall',

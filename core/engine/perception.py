@@ -224,9 +224,8 @@ class Perception:
         while the current wins by more than 5 cm/s: the vehicle drifts past the end. So the
         held point's error ``e`` (:meth:`_hold_target`) is integrated, fix to fix on their
         capture times (at most ``WALL_END_HOLD_DT_MAX_S`` a gap), with gain
-        ``k_i = k_x^2 / 4`` (the PI position loop ``ydot = k_x e + k_i int e`` critically
-        damped), clamped to +-``WALL_END_HOLD_I_MAX_MPS`` and held while the speed it adds to
-        is at its bound the same way (anti-windup): :meth:`_hold_speed` adds it.
+        :meth:`_hold_ki`, clamped to +-``WALL_END_HOLD_I_MAX_MPS`` and held while the speed it
+        adds to is at its bound the same way (anti-windup): :meth:`_hold_speed` adds it.
 
         ``_end_hold`` = (the fix's capture time, ``e`` then, m, or None, the integral, m/s
         towards the held point, what is held: "cross", "end" or None, the last fix that saw
@@ -265,9 +264,28 @@ class Perception:
         u = self._hold_speed(e, vmax, integral)
         if abs(u) >= vmax + WALL_END_HOLD_I_MAX_MPS and u * e > 0.0:
             return   # at its bound the same way: held (anti-windup)
-        kx, lim = self.follower.gains.kx, WALL_END_HOLD_I_MAX_MPS
-        integral = min(lim, max(-lim, integral + 0.25 * kx * kx * e * dt))
+        lim = WALL_END_HOLD_I_MAX_MPS
+        integral = min(lim, max(-lim, integral + self._hold_ki() * e * dt))
         self._end_hold = (t, e, integral, kind, seen)
+
+    def _hold_ki(self) -> float:
+        """WALL END's station integral gain, 1/s^2: ``k_x / (4 tau_v)``, ``tau_v = m_y /
+        (k_v + Y_v)`` the along-wall speed loop's time constant (eq. 8's feedback on the
+        nominal model's sway mass and linear damping: 3.2 s with the defaults).
+
+        The hold's speed is a command to that loop, which follows it ``tau_v`` late (a fix's
+        step has no rate for eq. 8 to feed forward), so the station is ``tau_v s^3 + s^2 +
+        k_x s + k_i`` and stable only for ``k_i < k_x / tau_v``. Session 17's ``k_x^2 / 4``
+        (critical damping for a loop that follows at once) is 0.12, over half that bound: the
+        held speed rang at ~12 s (tests/test_scoring.py's short-end hold, calm: the true
+        speed's spread 58 mm/s, its command's 83); a quarter of the bound (0.055) damps it
+        (32 and 48 mm/s) and still holds a 0.2 m/s current within 0.21 m (session 17:
+        0.21-0.48 m), now that the speed loop's own integrator takes a steady current
+        (core.control ``ALONG_WALL_STEADY_S``)."""
+        f = self.follower
+        m = f.model
+        tau_v = float(m.M[1][1]) / (f.gains.kv + float(m.Dl[1]))
+        return f.gains.kx / (4.0 * tau_v)
 
     def _held_error(self) -> tuple[float | None, str | None]:
         """The held point's error in the last fix's findings, m, and what it is: the nearer of
