@@ -20,7 +20,7 @@ import pytest
 from flights import Polled, quiet_step
 from core.control import ALONG_WALL_LIMIT_FRACTION
 from core.engine import Engine
-from core.modes import LOST_WALL, SERVOING
+from core.modes import FAILSAFE, LOST_WALL, SERVOING
 from sim.scenario import PAPER_WAVES, build, parse_scenario
 from sim.truth import true_wall_state
 
@@ -125,3 +125,46 @@ def test_servoing_holds_the_asked_speed_in_a_current_through_the_stretch_as_tick
     for i, (a, b) in enumerate(zip(ref[0], got[0])):
         assert a == b, f"tick {i} (t = {a[0]:.2f} s) differs"
     assert np.array_equal(ref[1], got[1])
+
+
+# -- a corner in a current along the wall -------------------------------------------------
+#: tank-circuit, a 0.2 m/s current along its first wall (north: towards its first corner, or
+#: away), fix fidelity, seed 1, through the compiled stretch and per tick. Before session
+#: 18 the speed loop let the current carry the vehicle at ~0.17 m/s into the first corner:
+#: a corner not confirmed, turned again, 69 contacts, 0.15 m from a wall; now 2 corners
+#: turned, no contact, 0.81 m at the closest.
+CORNER_SECONDS = 150.0
+
+
+def _corner_flight(task: tuple) -> dict:
+    from sim.experiments.run import run_scenario
+    from sim.scenario import BUILTINS
+    current, stretch = task
+    sc = parse_scenario(BUILTINS["tank-circuit"] + f"\n[current]\nspeed_mps = {abs(current)}\n"
+                        f"direction_deg = {0.0 if current > 0 else 180.0}\n",
+                        f"tank-current-{current:+g}", "tests/test_along_wall_current.py")
+    s = run_scenario(sc, 1, CORNER_SECONDS, keep_series=False, fidelity="fix",
+                     stretch=stretch)["summary"]
+    return {k: s[k] for k in ("mode_changes", "corners_turned", "collisions", "closest_wall_m",
+                              "final_mode")}
+
+
+CORNER_CASES = [(c, stretch) for c in (0.2, -0.2) for stretch in (True, False)]
+
+
+@pytest.fixture(scope="module")
+def corner_flights():
+    from sim.experiments.executor import run_tasks
+    return dict(zip(CORNER_CASES, run_tasks(_corner_flight, CORNER_CASES, jobs=2)))
+
+
+@pytest.mark.parametrize("current", (0.2, -0.2))
+def test_a_corner_in_a_current_along_the_wall_is_turned_without_contact(corner_flights, current):
+    got, ref = corner_flights[(current, True)], corner_flights[(current, False)]
+    assert got == ref   # the compiled stretch flies it as tick by tick
+    modes = [m[1] for m in got["mode_changes"]]
+    assert got["collisions"] == 0 and LOST_WALL not in modes, got["mode_changes"]
+    assert got["closest_wall_m"] >= 0.5, got["closest_wall_m"]
+    assert FAILSAFE not in modes
+    if current > 0:   # carried towards the corner: both corners of the first 150 s turned
+        assert got["corners_turned"] == 2, got["mode_changes"]

@@ -49,9 +49,10 @@ def test_wall_end_hold_is_scored_against_the_speed_in_force_not_the_ydot_d_it_st
         return float(np.sqrt(np.mean(a ** 2)))
     # the run's figure is the error against the speed in force, below that against ydot_d
     # (since session 17's hold against a current, the speed in force moves at each fix,
-    # k_x e plus the integral of e: 0.073 against 0.130 m/s here; before, 0.4 x)
+    # k_x e plus the integral of e: 0.073 against 0.130 m/s here, the hold ringing; session
+    # 18's station gain k_x / (4 tau_v) damps it: 0.053 against 0.126; before both, 0.4 x)
     assert s["eydot_rms_mps"] == pytest.approx(rms_against("ydot_d_in_force"), rel=1e-9)
-    assert rms_against("ydot_d") > 0.07 and s["eydot_rms_mps"] < 0.7 * rms_against("ydot_d")
+    assert rms_against("ydot_d") > 0.07 and s["eydot_rms_mps"] < 0.5 * rms_against("ydot_d")
     # servoing before the end: the speed in force is ydot_d
     servo = (modes == "SERVOING") & (t >= s["settle_s"])
     assert servo.sum() > 500 and np.all(S[servo, COL["ydot_d_in_force"]] == 0.15)

@@ -6,8 +6,10 @@ A 6 m wall (the start at its far end: the end 6 m ahead), the paper's waves, 0.0
 current along it of 0.1 and 0.2 m/s, towards the end and away from it (:func:`scenario`), at
 fix fidelity: once tick by tick (``Engine.tick``), once through the compiled stretch
 (``Engine.quiet_tick`` between the frames), the two the same tick for tick. After WALL END's
-first 30 s the sonar holds within 1 m of the hold point (the end 1.3 m ahead), never nearer
-than 1 m to the wall, never in LOST WALL.
+first 30 s the sonar holds within 0.5 m of the hold point (the end 1.3 m ahead), never nearer
+than 1 m to the wall, never in LOST WALL (session 17: worst 0.21-0.48 m; session 18, the speed
+loop's integrator beyond its band in a current and the station's gain k_x / (4 tau_v):
+0.14-0.21 m tick by tick, seed 3).
 """
 from __future__ import annotations
 
@@ -107,7 +109,7 @@ def assert_holds_station(records, ends, dists, eng):
     assert settled < len(records) - 400, "too little of the flight held"
     hold = eng.config.wall_end_lookahead_m - WALL_END_HOLD_INSIDE_M
     off = ends[settled:] - hold
-    assert np.max(np.abs(off)) <= 1.0, (float(off.min()), float(off.max()))
+    assert np.max(np.abs(off)) <= 0.5, (float(off.min()), float(off.max()))
     assert np.min(dists) >= 1.0, float(np.min(dists))
     yd = np.array([r[4] for r in records[k0:]])
     assert np.all(np.abs(yd) <= abs(eng.follower.setpoint.ydot_d) + WALL_END_HOLD_I_MAX_MPS)
