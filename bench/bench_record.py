@@ -42,9 +42,11 @@ process and prints where the child's time goes.
 from __future__ import annotations
 
 import argparse
+import atexit
 import json
 import os
 import pickle
+import shutil
 import statistics
 import subprocess
 import sys
@@ -56,6 +58,18 @@ from pathlib import Path
 import numpy as np
 
 _ROOT = str(Path(__file__).resolve().parents[1])
+
+#: every file this bench writes lies under one directory, removed when it ends (a 120 s
+#: recording is ~28 MB: repeated runs had left gigabytes in the temporary directory)
+_SCRATCH = tempfile.mkdtemp(prefix="sonarservo-bench-")
+atexit.register(shutil.rmtree, _SCRATCH, True)
+
+
+def _scratch(prefix: str) -> str:
+    """A fresh directory under :data:`_SCRATCH`, removed with it at exit."""
+    return tempfile.mkdtemp(prefix=prefix, dir=_SCRATCH)
+
+
 if "--root" in sys.argv:   # another tree's core (--child's feeds of --compare-tree)
     _ROOT = str(Path(sys.argv[sys.argv.index("--root") + 1]).resolve())
 sys.path.insert(0, _ROOT)
@@ -186,7 +200,7 @@ def capture(duration: float, seed: int, stream: str) -> float:
         kept.append(P._LEN.pack(len(data)) + data + P._LEN.pack(start) + P._LEN.pack(len(chunk)) + chunk)
         return data
     P._dumps, P.ProcessRecorder.__init__ = tee, keep
-    tmp = tempfile.mkdtemp(prefix="bench-record-child-")
+    tmp = _scratch("bench-record-child-")
     _TMP.append(tmp)
     try:
         run_scenario(load_scenario("paper-calm"), seed, duration, keep_series=False,
@@ -311,7 +325,7 @@ def _messages(path: str) -> tuple[list, int]:
 
 def child(a: argparse.Namespace) -> int:
     """``--child`` (module docstring)."""
-    tmp = tempfile.mkdtemp(prefix="bench-record-child-")
+    tmp = _scratch("bench-record-child-")
     _TMP.append(tmp)
     stream, d = a.stream or os.path.join(tmp, "stream.bin"), a.duration
     if not (a.stream and os.path.exists(a.stream)):
@@ -429,7 +443,7 @@ def main() -> int:
     from tools.replay import load_inputs, replay
     # as `sonarservo core` runs its loop (core/server.py): the GIL handed back within 0.5 ms
     sys.setswitchinterval(0.0005)
-    tmp = tempfile.mkdtemp(prefix="bench-record-")
+    tmp = _scratch("bench-record-")
     path = os.path.join(tmp, "bench.mcap")
     print(f"load average at start {os.getloadavg()[0]:.2f}", flush=True)
     one(2.0, None)  # warm the compiled code

@@ -53,8 +53,10 @@ order swapped every round), and this tree's paired process wall over DIR's in th
 from __future__ import annotations
 
 import argparse
+import atexit
 import json
 import os
+import shutil
 import statistics
 import subprocess
 import sys
@@ -63,6 +65,18 @@ import time
 from pathlib import Path
 
 _ROOT = str(Path(__file__).resolve().parents[1])
+
+#: every file this bench writes lies under one directory, removed when it ends (a 120 s
+#: recording is ~28 MB: repeated runs had left gigabytes in the temporary directory)
+_SCRATCH = tempfile.mkdtemp(prefix="sonarservo-bench-")
+atexit.register(shutil.rmtree, _SCRATCH, True)
+
+
+def _scratch(prefix: str) -> str:
+    """A fresh directory under :data:`_SCRATCH`, removed with it at exit."""
+    return tempfile.mkdtemp(prefix=prefix, dir=_SCRATCH)
+
+
 if "--root" in sys.argv:   # another tree's core and sim (--compare-tree's runs)
     _ROOT = str(Path(sys.argv[sys.argv.index("--root") + 1]).resolve())
 sys.path.insert(0, _ROOT)
@@ -187,7 +201,7 @@ def messages(sc, seed: int, duration: float = 10.0) -> None:
     process_recorder, P.ProcessRecorder = P.ProcessRecorder, Kept
     try:
         run_scenario(sc, seed, duration, keep_series=False,
-                     record=os.path.join(tempfile.mkdtemp(prefix="bench-record-"), "m.mcap"))
+                     record=os.path.join(_scratch("bench-record-"), "m.mcap"))
     finally:
         P.ProcessRecorder = process_recorder
     w = Writer(io.BytesIO(), chunk_size=8 << 20, compression=CompressionType.LZ4)
@@ -297,7 +311,7 @@ def process_runs(args: argparse.Namespace) -> int:
     swapped every round), and each tree is reported, with this tree's paired ratio over DIR's
     of the same round."""
     med = statistics.median
-    tmp = tempfile.mkdtemp(prefix="bench-record-process-")
+    tmp = _scratch("bench-record-process-")
     modes = ("off", "on", *(("spawn",) if args.spawn else ()))
     trees = {"this tree": _ROOT}
     if args.compare_tree:
@@ -381,7 +395,7 @@ def main(argv: list[str] | None = None) -> int:
     P.ProcessRecorder.__init__ = keep
     assert os.path.realpath(P.__file__).startswith(os.path.realpath(_ROOT)), P.__file__
     sc = load_scenario("paper-calm")
-    path = os.path.join(tempfile.mkdtemp(prefix="bench-record-"), "run.mcap")
+    path = os.path.join(_scratch("bench-record-"), "run.mcap")
     run_scenario(sc, args.seed, 2.0, keep_series=False, record=path)   # warm-up
     modes = ("off", *(("hooks",) if args.split else ()), *(("idle",) if args.idle_child else ()), "on")
     size = 0
@@ -394,7 +408,7 @@ def main(argv: list[str] | None = None) -> int:
                     else (lambda: None))
             try:
                 if mode in ("idle", "hooks"):   # (a file its own: the idle child leaves it unfinished)
-                    idle_path = os.path.join(tempfile.mkdtemp(prefix="bench-record-"), "idle.mcap")
+                    idle_path = os.path.join(_scratch("bench-record-"), "idle.mcap")
                 acc.clear()
                 w0, c0 = time.perf_counter(), time.thread_time()
                 run_scenario(sc, args.seed, args.duration, keep_series=False,
