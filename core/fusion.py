@@ -43,6 +43,13 @@ vehicle_velocity_bounds``); else it is a dropout (the last one held, its age gro
 the sonar's fixes contradict is refused (:meth:`WallEstimator._judge_dvl_by_fix`) and
 re-tested on them, taken again once they agree (:meth:`WallEstimator._retest_dvl`).
 
+Gyro: a yaw rate is taken only within the gyros' rated range (:func:`gyro_plausible`,
+``core.limits.YAW_RATE_MAX_RAD_S``). A gyro the sonar's fixes contradict (their change of psi
+against the integrated yaw rate: :meth:`WallEstimator._judge_gyro_by_fix`, the DVL's verdict's
+shape) is refused, psi then from the fixes alone, and re-tested on them over a turn
+(:meth:`WallEstimator._retest_gyro`); the DVL is not judged on a fix whose psi disputes the
+estimate's.
+
 Timing: every control tick :meth:`WallEstimator.propagate` integrates from the previous
 tick with the trapezoidal rule on the latest sensor values and keeps a short history of
 (tick time, inputs, state). A fix captured at ``fix.t`` and delivered later restarts the
@@ -62,10 +69,12 @@ from numba import njit
 
 from core.detect.config import DetectorConfig
 from core.fossen import SONAR_LEVER_ARM, J1_rows_nb, wrap_nb
+from core.limits import YAW_RATE_MAX_RAD_S
 from core.messages import AttitudeSample, DepthSample, DvlSample, GyroSample
 from core.validate import positive
 
 _DEFAULT_DETECTOR = DetectorConfig()
+_TWO_PI = 2.0 * math.pi
 #: a fix's variance (x m^2, psi rad^2) from the detector's default noise figures
 DEFAULT_FIX_VARIANCE = (_DEFAULT_DETECTOR.fix_sigma_x_m ** 2,
                         math.radians(_DEFAULT_DETECTOR.fix_sigma_psi_deg) ** 2)
@@ -339,7 +348,19 @@ _DVL_AGAINST_RUN, _DVL_AGAINST_T, _DVL_AGAINST_RATE, _DVL_REF_T, _DVL_REF_D = ra
 #: agreed with the DVL and the last one's distance-rate error (m/s)
 (_SH_T, _SH_RATE, _SH_S, _SH_REF_T, _SH_REF_X, _SH_REF_S, _SH_REF_VAR, _SH_AGREE,
  _SH_ERR) = range(59, 68)
-_N_STATE = 68
+#: the sonar's word on the gyro (:meth:`WallEstimator._judge_gyro_by_fix`, the DVL's shape on
+#: psi): the run of fixes whose psi contradicted the integrated yaw rate (signed: + the
+#: estimate's psi beyond the fixes'), the capture time of the fix that ended the run (0: none;
+#: from then every gyro sample is refused, :func:`gyro_plausible`) and the run's yaw-rate error
+#: then (rad/s); the last judged fix's capture time and its psi innovation (rad: 0 for one
+#: applied); then its re-test (:meth:`WallEstimator._retest_gyro`; all 0 while it is trusted):
+#: the refused samples' yaw rate integrated (:func:`intake_gyro`: the last one's time, 0 none,
+#: its rate rad/s, the integral up to it rad), the last re-tested fix (its capture time, 0
+#: none, psi rad, the integral at it rad, its variance rad^2), the fixes in a row that agreed
+#: and the last one's yaw-rate error (rad/s)
+(_GY_AGAINST_RUN, _GY_AGAINST_T, _GY_AGAINST_RATE, _GY_REF_T, _GY_REF_D, _GSH_T, _GSH_RATE,
+ _GSH_S, _GSH_REF_T, _GSH_REF_PSI, _GSH_REF_S, _GSH_REF_VAR, _GSH_AGREE, _GSH_ERR) = range(68, 82)
+_N_STATE = 82
 #: the history's ring, a row a tick: its time, inputs (v1, r, phi, theta) and state (x, psi
 #: unwrapped, xdot), oldest at ``_HEAD``, ``_N`` rows
 _RT, _RV1X, _RV1Y, _RV1Z, _RR, _RPHI, _RTHETA, _RXX, _RPSI, _RXDOT = range(10)
@@ -356,8 +377,9 @@ def dead_reckoning_inputs(t: float, st: np.ndarray) -> tuple:
     """The dead reckoning's inputs at ``t`` from the latest samples in ``st``
     (:attr:`WallEstimator._st`): the DVL's velocity of CO held through a loss up to
     ``dvl_hold_s`` (0 after it), the gyro's yaw rate while it is no older than
-    ``gyro_timeout_s`` (0 after), roll and pitch (0 before the first attitude sample), and the
-    sonar point's body velocity ``v1 = v_CO + (0, 0, r) x r_s``.
+    ``gyro_timeout_s`` (0 after; 0 while the sonar's verdict refuses it, not stale: psi on the
+    fixes alone, :meth:`WallEstimator._judge_gyro_by_fix`), roll and pitch (0 before the
+    first attitude sample), and the sonar point's body velocity ``v1 = v_CO + (0, 0, r) x r_s``.
 
     Returns
     -------
@@ -378,7 +400,9 @@ def dead_reckoning_inputs(t: float, st: np.ndarray) -> tuple:
                 code, num = DVL_STALE, held_for
         else:
             u, v, w = st[_DU], st[_DV], st[_DW]
-    if st[_HAS_GYRO] != 0.0 and t - st[_GYRO_T] <= st[_GYRO_TIMEOUT]:
+    if st[_GY_AGAINST_T] != 0.0:   # (the sonar's verdict refuses the gyro: psi from the
+        r = 0.0                    # fixes alone, its age the navigation watchdog's)
+    elif st[_HAS_GYRO] != 0.0 and t - st[_GYRO_T] <= st[_GYRO_TIMEOUT]:
         r = st[_GR]
     else:
         r = 0.0
@@ -406,7 +430,19 @@ def dr_sigma_v(st: np.ndarray) -> float:
     return e if e > s else s
 
 
-_dr_sigma_v = dr_sigma_v.py_func
+@njit(cache=True)
+def dr_sigma_r(st: np.ndarray) -> float:
+    """The dead reckoning's yaw-rate noise figure, rad/s: ``dr_sigma_r_deg_s`` (``_SIGMA_R``),
+    or the yaw-rate error the sonar's fixes measured against the gyro when that is larger (the
+    gyro contradicted and refused: :meth:`WallEstimator._judge_gyro_by_fix`; 0 until then),
+    as :func:`dr_sigma_v` for the DVL: psi's variance grows as fast as its rate was found
+    wrong, so that the gate takes the sonar's next fixes, psi's only source then (a healthy
+    run: ``_SIGMA_R`` itself, the same float)."""
+    s, e = st[_SIGMA_R], abs(st[_GY_AGAINST_RATE])
+    return e if e > s else s
+
+
+_dr_sigma_v, _dr_sigma_r = dr_sigma_v.py_func, dr_sigma_r.py_func
 
 
 @njit(cache=True)
@@ -512,7 +548,7 @@ def propagate_state(t: float, st: np.ndarray, ring: np.ndarray) -> int:
             psi_w = psi
     if has_x:
         var_x, var_psi = dead_reckoning_variance((st[_FIX_VX], st[_FIX_VPSI]), dr_sigma_v(st),
-                                                 st[_SIGMA_R], age if age > 0.0 else 0.0,
+                                                 dr_sigma_r(st), age if age > 0.0 else 0.0,
                                                  st[_POWER])   # variance_at(t)
     else:
         var_x, var_psi = math.inf, math.inf
@@ -626,7 +662,7 @@ def prediction_state(t: float, st: np.ndarray, ring: np.ndarray) -> tuple:
     x, psi = predicted_state(t, st, ring)
     a = t - st[_FIX_T]
     var_x, var_psi = dead_reckoning_variance((st[_FIX_VX], st[_FIX_VPSI]), dr_sigma_v(st),
-                                             st[_SIGMA_R], a if a > 0.0 else 0.0, st[_POWER])
+                                             dr_sigma_r(st), a if a > 0.0 else 0.0, st[_POWER])
     return x, psi, var_x, var_psi
 
 
@@ -804,12 +840,56 @@ def intake_dvl(st, t: float, u: float, v: float, w: float, valid: bool) -> bool:
     return False
 
 
+#: :func:`gyro_plausible`'s verdicts: plausible (0); not finite; beyond the gyros' rated range
+#: (:data:`core.limits.YAW_RATE_MAX_RAD_S`); contradicted by the sonar (``_GY_AGAINST_T`` set:
+#: every sample refused until the re-test takes it again or the estimator's reset)
+GYRO_PLAUSIBLE, GYRO_NOT_FINITE, GYRO_BEYOND_RANGE, GYRO_AGAINST = 0, 1, 2, 3
+#: the sonar's word on the gyro (:meth:`WallEstimator._judge_gyro_by_fix`): fixes in a row whose
+#: psi contradicts the integrated yaw rate the same way, each by more than this yaw-rate error
+#: (rad/s: twice the largest bias the fixes alone correct, 0.5 rad/s; a sign-flipped gyro once
+#: the vehicle turns at 0.5 rad/s), each at most :data:`DVL_JUDGED_SPAN_S` after the last judged
+#: fix; and the re-test's fixes in a row that agree again (the DVL's counts)
+GYRO_AGAINST_FIXES, GYRO_AGAINST_RAD_S, GYRO_RETAKE_FIXES = 2, 1.0, DVL_RETAKE_FIXES
+
+
+@njit(cache=True)
+def gyro_plausible(st, r: float) -> int:
+    """The gyro's intake gate: a yaw rate (rad/s) that is finite, within the gyros' rated range
+    (:data:`core.limits.YAW_RATE_MAX_RAD_S`: one sample of 1e308 rad/s makes psi, then x,
+    not a number) and from a gyro the sonar's fixes do not contradict
+    (:meth:`WallEstimator._judge_gyro_by_fix`). Returns :data:`GYRO_PLAUSIBLE` (0) or the
+    first test failed. ``st`` is not written."""
+    if not math.isfinite(r):
+        return GYRO_NOT_FINITE
+    if not abs(r) <= YAW_RATE_MAX_RAD_S:
+        return GYRO_BEYOND_RANGE
+    if st[_GY_AGAINST_T] != 0.0:
+        return GYRO_AGAINST
+    return GYRO_PLAUSIBLE
+
+
 @njit(cache=True)
 def intake_gyro(st, t: float, r: float, valid: bool) -> bool:
-    """A yaw-rate sample (s, rad/s): taken when valid and finite. Returns whether it was."""
-    if valid and math.isfinite(r):
+    """A yaw-rate sample (s, rad/s): taken when valid and plausible (:func:`gyro_plausible`).
+    A valid one the sonar's verdict refuses is kept for its re-test (its rate integrated:
+    ``_GSH_*``, :meth:`WallEstimator._retest_gyro`); one beyond the range starts that sum
+    again. Returns whether it was taken."""
+    if not valid:
+        return False
+    code = gyro_plausible(st, r)
+    if code == GYRO_PLAUSIBLE:
         st[_HAS_GYRO], st[_GYRO_T], st[_GR] = 1.0, t, r
         return True
+    if code == GYRO_AGAINST:   # (held since the last such sample and summed)
+        if st[_GSH_T] == 0.0:
+            st[_GSH_S], st[_GSH_REF_T] = 0.0, 0.0
+        elif t > st[_GSH_T]:
+            st[_GSH_S] += st[_GSH_RATE] * (t - st[_GSH_T])
+        else:
+            return False
+        st[_GSH_T], st[_GSH_RATE] = t, r
+    elif code == GYRO_BEYOND_RANGE or code == GYRO_NOT_FINITE:
+        st[_GSH_T] = 0.0
     return False
 
 
@@ -852,7 +932,7 @@ def depth_gate(st, t: float, z: float, gate_m: float, rate_max_mps: float) -> in
 
 # (the DVL's intake is called compiled from Python too: its physics gate, dvl_plausible, is a
 # compiled call inside it)
-_intake_gyro = intake_gyro.py_func
+_intake_gyro, _gyro_plausible = intake_gyro.py_func, gyro_plausible.py_func
 _intake_attitude, _depth_gate = intake_attitude.py_func, depth_gate.py_func
 
 
@@ -899,6 +979,12 @@ class _Figure:
 DVL_RETEST_STATE = ("_dvl_sh_t", "_dvl_sh_rate", "_dvl_sh_s", "_dvl_sh_ref_t",
                     "_dvl_sh_ref_x", "_dvl_sh_ref_s", "_dvl_sh_ref_var", "_dvl_sh_agree",
                     "_dvl_sh_err")
+#: ... and of the sonar's word on the gyro and its re-test (:meth:`WallEstimator._judge_gyro_by_fix`,
+#: ``_GY_*``, ``_GSH_*``; a recording made before them restores 0.0: none)
+GYRO_VERDICT_STATE = ("_gyro_against_run", "_gyro_against_t", "_gyro_against_rate",
+                      "_gyro_ref_t", "_gyro_ref_d", "_gyro_sh_t", "_gyro_sh_rate", "_gyro_sh_s",
+                      "_gyro_sh_ref_t", "_gyro_sh_ref_psi", "_gyro_sh_ref_s", "_gyro_sh_ref_var",
+                      "_gyro_sh_agree", "_gyro_sh_err")
 
 
 class WallEstimator:
@@ -960,6 +1046,11 @@ class WallEstimator:
         #: why the re-test took the DVL again (:meth:`_retest_dvl`), "" none: the engine's
         #: alert, which empties it
         self.dvl_retaken = ""
+        self.gyro_refused = 0
+        self.last_gyro_refusal = ""
+        self.last_gyro_refusal_t = -math.inf   # (its sample's time, s)
+        #: why the re-test took the gyro again (:meth:`_retest_gyro`), "" none: the engine's alert
+        self.gyro_retaken = ""
         self.dr_sigma_v_mps = positive("dr_sigma_v_mps", dr_sigma_v_mps)
         self.dr_sigma_r = math.radians(positive("dr_sigma_r_deg_s", dr_sigma_r_deg_s))
         self.depth_gate_m = positive("depth_gate_m", depth_gate_m)
@@ -999,7 +1090,7 @@ class WallEstimator:
               "_fix_var", "_dvl", "_dvl_lost_t", "_gyro", "_att", "_depth", "_ticks", "_fix_t",
               "fixes_applied", "fixes_refused", "last_refusal", "_dvl_against_run",
               "_dvl_against_t", "_dvl_against_rate", "_dvl_ref_t",
-              "_dvl_ref_d") + DVL_RETEST_STATE
+              "_dvl_ref_d") + DVL_RETEST_STATE + GYRO_VERDICT_STATE
 
     def state(self) -> dict:
         """The estimator's state: the latest samples, the tick history since the last fix's
@@ -1035,6 +1126,11 @@ class WallEstimator:
     _dvl_sh_ref_var = _Figure(_SH_REF_VAR)
     _dvl_sh_agree = _Figure(_SH_AGREE)
     _dvl_sh_err = _Figure(_SH_ERR)
+    # the sonar's word on the gyro and its re-test (_judge_gyro_by_fix, _retest_gyro)
+    (_gyro_against_run, _gyro_against_t, _gyro_against_rate, _gyro_ref_t, _gyro_ref_d,
+     _gyro_sh_t, _gyro_sh_rate, _gyro_sh_s, _gyro_sh_ref_t, _gyro_sh_ref_psi, _gyro_sh_ref_s,
+     _gyro_sh_ref_var, _gyro_sh_agree, _gyro_sh_err) = (_Figure(i) for i in range(_GY_AGAINST_RUN,
+                                                                                  _GSH_ERR + 1))
 
     def _get_lever_arm(self) -> tuple[float, float, float]:
         """Sonar position from CO in the body frame, m (x and y in :attr:`_st`)."""
@@ -1165,10 +1261,29 @@ class WallEstimator:
                                            for a in accel_mps2]
         st[_DVL_DV_NOISE] = positive("noise allowance", float(noise_mps))
 
-    def on_gyro(self, s: GyroSample) -> None:
-        """Latest-value intake of the yaw rate (invalid samples are ignored: :func:`intake_gyro`)."""
+    def on_gyro(self, s: GyroSample) -> bool:
+        """Latest-value intake of the yaw rate (invalid samples are ignored; one not finite,
+        beyond the gyros' rated range or from a gyro the sonar's fixes contradict is refused:
+        :func:`intake_gyro`). Returns whether it was taken; a valid sample refused is counted
+        (``gyro_refused``) and ``last_gyro_refusal`` says why."""
         if _intake_gyro(self._stv, s.t, s.r, s.valid):
             self._gyro_s = s   # (the _gyro descriptor's)
+            return True
+        if s.valid:
+            self.gyro_refused += 1
+            self.last_gyro_refusal = self._gyro_refusal(s.r)
+            self.last_gyro_refusal_t = s.t
+        return False
+
+    def _gyro_refusal(self, r: float) -> str:
+        """Why :func:`gyro_plausible` refused a valid yaw rate ``r`` (rad/s), in words."""
+        code = _gyro_plausible(self._st, r)
+        if code == GYRO_AGAINST:
+            return f"gyro sample refused: {self.gyro_verdict_words()}"
+        if code == GYRO_BEYOND_RANGE:
+            return (f"gyro sample {r:+.3g} rad/s refused: beyond the gyros' rated "
+                    f"{YAW_RATE_MAX_RAD_S:.1f} rad/s")
+        return f"gyro sample {r!r} rad/s refused: not finite"
 
     def on_attitude(self, s: AttitudeSample) -> None:
         """Latest-value intake of roll and pitch (the absolute yaw is not used:
@@ -1326,11 +1441,13 @@ class WallEstimator:
         samples, and start the history again at ``t`` as a new estimator would."""
         self._st[_HEAD], self._st[_N] = 0.0, 0.0
         self._st[_DVL_AGAINST_RUN:_SH_ERR + 1] = 0.0   # (the DVL trusted again)
+        self._st[_GY_AGAINST_RUN:_GSH_ERR + 1] = 0.0   # (and the gyro)
         self._fix_t = -math.inf
         self._fix_var = (math.inf, math.inf)
         self.propagate(t)
 
-    def on_fix(self, fix, variance: tuple[float, float] = DEFAULT_FIX_VARIANCE) -> bool:
+    def on_fix(self, fix, variance: tuple[float, float] = DEFAULT_FIX_VARIANCE,
+               gyro: bool = True) -> bool:
         """Restart the dead reckoning from an accepted sonar fix at its capture time.
 
         The state at ``fix.t`` becomes (fix.x, fix.psi); the ticks stored after ``fix.t``
@@ -1343,6 +1460,11 @@ class WallEstimator:
             Only ``accepted`` fixes with finite x, psi are used.
         variance : (float, float)
             The fix's noise figure (x m^2, psi rad^2): the estimate's variance restarts there.
+        gyro : bool
+            Whether its psi judges the gyro (:meth:`_judge_gyro_by_fix`; False: a fix
+            re-referenced to the wall a corner turns onto, whose psi jumps by the corner's
+            angle). Its x judges the DVL (:meth:`_judge_dvl_by_fix`) unless its psi disputes
+            the estimate's.
 
         Returns
         -------
@@ -1359,7 +1481,14 @@ class WallEstimator:
             return self._refuse(f"fix captured at {tc:.3f} s is not newer than the last "
                                 f"applied one ({self._fix_t:.3f} s)")
         var = (float(variance[0]), float(variance[1]))   # (before the restart: a bad one
-        self._judge_dvl_by_fix(tc, x, var[0], True)            # raises, nothing changed)
+        agrees = self._judge_gyro_by_fix(tc, psi, var[1], True) if gyro else True   # raises,
+        self._judge_dvl_by_fix(tc, x, var[0], True, agrees)                  # nothing changed)
+        return self._restart_on(tc, x, psi, var)
+
+    def _restart_on(self, tc: float, x: float, psi: float, var: tuple[float, float]) -> bool:
+        """The estimate restarted on a fix (:meth:`on_fix`'s, after its judging): (x, psi) at
+        its capture time ``tc``, the ticks since integrated again, its variance ``var``.
+        False (refused, ``last_refusal``) when ``tc`` is older than the kept history."""
         code = restart_at_fix(tc, x, psi, self._st, self._ring)
         if code == _FULL:   # (nothing changed)
             self._grow()
@@ -1394,15 +1523,140 @@ class WallEstimator:
         t = float(self._st[_DVL_AGAINST_T])
         return t if t != 0.0 else None
 
-    def judge_dvl(self, fix, variance: tuple[float, float] = DEFAULT_FIX_VARIANCE) -> None:
+    def judge_dvl(self, fix, variance: tuple[float, float] = DEFAULT_FIX_VARIANCE,
+                  psi_agrees: bool = True) -> None:
         """The sonar's word on the DVL from a good fix the gate refused for its innovation
         (not applied: the estimate does not restart on it; ``Engine._take_fix``), as
-        :meth:`on_fix` takes it from every fix it applies (:meth:`_judge_dvl_by_fix`)."""
+        :meth:`on_fix` takes it from every fix it applies (:meth:`_judge_dvl_by_fix`; not
+        judged when ``psi_agrees`` is False: :meth:`judge_gyro` found the fix's psi disputing
+        the estimate's)."""
         x, tc = float(fix.x), float(fix.t)
         if math.isfinite(x) and math.isfinite(tc) and tc > self._fix_t:
-            self._judge_dvl_by_fix(tc, x, float(variance[0]), False)
+            self._judge_dvl_by_fix(tc, x, float(variance[0]), False, psi_agrees)
 
-    def _judge_dvl_by_fix(self, tc: float, x: float, var_x: float, applied: bool) -> None:
+    def judge_gyro(self, fix, variance: tuple[float, float] = DEFAULT_FIX_VARIANCE) -> bool:
+        """The sonar's word on the gyro from a good fix the gate refused for its innovation
+        (``Engine._take_fix``), as :meth:`on_fix` takes it from every fix it applies
+        (:meth:`_judge_gyro_by_fix`). Returns whether the fix's psi agrees with the estimate's
+        (the DVL is not judged on a fix whose psi disputes it). The fix on which the verdict
+        refuses the gyro restarts the estimate (psi from the fixes alone from then: the
+        estimate's was the gyro's, a turn of rad/s away from the fixes' in a second)."""
+        x, psi, tc = float(fix.x), float(fix.psi), float(fix.t)
+        if not (math.isfinite(x) and math.isfinite(psi) and math.isfinite(tc)
+                and tc > self._fix_t):
+            return True
+        against = self._st[_GY_AGAINST_T]
+        agrees = self._judge_gyro_by_fix(tc, psi, float(variance[1]), False)
+        if self._st[_GY_AGAINST_T] != against:   # (the verdict, on this fix)
+            self._restart_on(tc, x, psi, (float(variance[0]), float(variance[1])))
+        return agrees
+
+    def gyro_verdict_words(self) -> str:
+        """The sonar's verdict on the gyro in force (:meth:`_judge_gyro_by_fix`) in words
+        ("" while it is trusted)."""
+        st = self._st
+        if st[_GY_AGAINST_T] == 0.0:
+            return ""
+        return (f"the sonar contradicts the gyro since {st[_GY_AGAINST_T]:.2f} s "
+                f"({abs(st[_GY_AGAINST_RUN]):.0f} fixes in a row turned the wall "
+                f"{'less' if st[_GY_AGAINST_RUN] > 0 else 'more'} than the integrated yaw "
+                f"rate, a yaw rate {st[_GY_AGAINST_RATE]:+.2f} rad/s off): every sample refused, "
+                f"psi from the sonar's fixes alone, until {GYRO_RETAKE_FIXES} fixes in a row "
+                f"over a turn agree with it again or the next arm")
+
+    @property
+    def gyro_contradicted_t(self) -> float | None:
+        """The capture time, s, of the fix on which the sonar's word refused the gyro
+        (:meth:`_judge_gyro_by_fix`), None while it is trusted."""
+        t = float(self._st[_GY_AGAINST_T])
+        return t if t != 0.0 else None
+
+    def _judge_gyro_by_fix(self, tc: float, psi: float, var_psi: float, applied: bool) -> bool:
+        """The sonar's word on the gyro, at a fix (``psi`` rad, its variance ``var_psi``
+        rad^2) captured at ``tc`` s, before the estimate restarts on it (``applied``; else one
+        the gate refused: :meth:`judge_gyro`): :meth:`_judge_dvl_by_fix`'s shape on psi.
+        Between two fixes the dead reckoning turns psi by the gyro's yaw rate alone, so the
+        fix's psi innovation (the prediction at ``tc`` less ``psi``, wrapped) grows from the
+        last judged fix's (0 after one applied) by the yaw rate's error times the time between
+        them (the integrated r against the fixes' change of psi over the same interval). A
+        growth beyond 3 sigma (the prediction's psi variance and the fix's) disputes the
+        estimate's psi: the DVL is not judged on this fix (its distance rate is eq. 2's on
+        that psi). Beyond :data:`GYRO_AGAINST_RAD_S` too, at most :data:`DVL_JUDGED_SPAN_S`
+        after the last judged fix, the gyro fresh, :data:`GYRO_AGAINST_FIXES` times in a row
+        the same way: the gyro contradicts the sonar (a flipped sign, a bias of rad/s): from
+        then every gyro sample is refused (:func:`gyro_plausible`: the dead reckoning's yaw
+        rate 0, psi from the fixes alone; its age grows, and the navigation watchdog's
+        FAILSAFE keeps clear on the sonar) until the fixes re-test it and take it again
+        (:meth:`_retest_gyro`) or :meth:`reset`. A healthy run's fixes agree: nothing
+        changes. Returns whether the fix's psi agrees with the estimate's."""
+        st = self._st
+        _, psi_p, _, var_p = self.prediction_at(tc)
+        d = math.remainder(psi_p - psi, _TWO_PI)
+        t_ref, d_ref = st[_GY_REF_T], st[_GY_REF_D]
+        st[_GY_REF_T], st[_GY_REF_D] = tc, (0.0 if applied else d)
+        dt, grew = tc - t_ref, math.remainder(d - d_ref, _TWO_PI)
+        disputed = (math.isfinite(self._fix_t) and t_ref >= self._fix_t
+                    and 0.0 < dt <= DVL_JUDGED_SPAN_S and grew * grew > 9.0 * (var_p + var_psi))
+        if st[_GY_AGAINST_T] != 0.0:
+            self._retest_gyro(tc, psi, var_psi, applied)
+            return not disputed
+        if not (disputed and abs(grew) > GYRO_AGAINST_RAD_S * dt and st[_HAS_GYRO] != 0.0
+                and tc - st[_GYRO_T] <= st[_GYRO_TIMEOUT]):
+            st[_GY_AGAINST_RUN] = 0.0
+            return not disputed
+        sg, run = (1.0 if grew > 0.0 else -1.0), st[_GY_AGAINST_RUN]
+        run = run + sg if run * sg > 0.0 else sg   # (the same way: the run goes on)
+        st[_GY_AGAINST_RUN] = run
+        if abs(run) >= GYRO_AGAINST_FIXES:
+            st[_GY_AGAINST_T], st[_GY_AGAINST_RATE] = tc, grew / dt
+            st[_GSH_T:_GSH_ERR + 1] = 0.0   # (the re-test begins on the next refused sample)
+        return False
+
+    def _retest_gyro(self, tc: float, psi: float, var_psi: float, applied: bool) -> None:
+        """The re-test of a gyro the sonar's verdict refuses (:meth:`_judge_gyro_by_fix`), at a
+        fix (``psi`` rad, variance ``var_psi`` rad^2, captured at ``tc`` s; ``applied`` or
+        one the gate refused), :meth:`_retest_dvl`'s shape: the turn the refused samples' yaw
+        rate integrated since the last re-tested fix (``_GSH_*``, kept by
+        :func:`intake_gyro`, held to ``tc``) less the fixes' change of psi. It agrees within
+        the verdict's bounds (3 sigma of the two fixes' noise and :data:`GYRO_AGAINST_RAD_S`),
+        the fixes at most :data:`DVL_JUDGED_SPAN_S` apart and the samples fresh
+        (``gyro_timeout_s``), and the fixes turned by more than that 3 sigma (a gyro with its
+        sign flipped agrees with fixes that do not turn: such a fix neither counts nor breaks
+        the run): :data:`GYRO_RETAKE_FIXES` such fixes in a row, the last applied, and the
+        gyro is taken again (:attr:`gyro_retaken` says why). Any fix that disagrees starts the
+        count again."""
+        st = self._st
+        t_s = st[_GSH_T]
+        live = t_s != 0.0 and tc - t_s <= st[_GYRO_TIMEOUT]
+        turned = st[_GSH_S] + st[_GSH_RATE] * (tc - t_s) if live else 0.0
+        t_ref = st[_GSH_REF_T]
+        dt = tc - t_ref
+        agree, count = False, 0.0
+        if live and t_ref != 0.0 and 0.0 < dt <= DVL_JUDGED_SPAN_S:
+            seen = math.remainder(psi - st[_GSH_REF_PSI], _TWO_PI)
+            grew = math.remainder((turned - st[_GSH_REF_S]) - seen, _TWO_PI)
+            st[_GSH_ERR] = grew / dt
+            bound = 9.0 * (st[_GSH_REF_VAR] + var_psi)
+            agree = grew * grew <= bound and abs(grew) <= GYRO_AGAINST_RAD_S * dt
+            count = 1.0 if seen * seen > bound else 0.0   # (a turn: evidence of the sign)
+        st[_GSH_AGREE] = st[_GSH_AGREE] + count if agree else 0.0
+        if live:
+            st[_GSH_REF_T], st[_GSH_REF_PSI], st[_GSH_REF_S], st[_GSH_REF_VAR] = (tc, psi,
+                                                                                 turned, var_psi)
+        else:
+            st[_GSH_REF_T] = 0.0
+        if st[_GSH_AGREE] >= GYRO_RETAKE_FIXES and applied:
+            self.gyro_retaken = (
+                f"gyro taken again: {st[_GSH_AGREE]:.0f} sonar fixes in a row over a turn to "
+                f"{tc:.2f} s agree with its samples (the last a yaw rate {st[_GSH_ERR]:+.2f} "
+                f"rad/s off, within {GYRO_AGAINST_RAD_S:.2f}), refused since the sonar's "
+                f"verdict of {st[_GY_AGAINST_T]:.2f} s against it (a rate "
+                f"{st[_GY_AGAINST_RATE]:+.2f} rad/s off)")
+            st[_GY_AGAINST_RUN:_GSH_ERR + 1] = 0.0
+            st[_GY_REF_T] = tc   # (the verdict judges again from this applied fix)
+
+    def _judge_dvl_by_fix(self, tc: float, x: float, var_x: float, applied: bool,
+                          psi_agrees: bool = True) -> None:
         """The sonar's word on the DVL, at a fix (``x`` m, its variance ``var_x`` m^2)
         captured at ``tc`` s, before the estimate restarts on it (``applied``; else one the
         gate refused: :meth:`judge_dvl`). Between two fixes the dead reckoning moves x on the
@@ -1418,7 +1672,10 @@ class WallEstimator:
         (:func:`dvl_plausible`, a dropout: the navigation watchdog's FAILSAFE keeps clear on
         the sonar once it is stale) until the fixes re-test it and take it again
         (:meth:`_retest_dvl`) or :meth:`reset` (the operator's arm). Any other fix ends the
-        run. A healthy run's fixes agree with the dead reckoning: nothing changes."""
+        run. A fix whose psi disputes the estimate's (``psi_agrees`` False:
+        :meth:`_judge_gyro_by_fix`) judges nothing: its distance rate's error may be psi's
+        (a gyro's), and the run ends. A healthy run's fixes agree with the dead reckoning:
+        nothing changes."""
         st = self._st
         if st[_DVL_AGAINST_T] != 0.0:
             self._retest_dvl(tc, x, var_x, applied)
@@ -1428,7 +1685,7 @@ class WallEstimator:
         t_ref, d_ref = st[_DVL_REF_T], st[_DVL_REF_D]
         st[_DVL_REF_T], st[_DVL_REF_D] = tc, (0.0 if applied else d)
         dt, grew = tc - t_ref, d - d_ref
-        if not (st[_HAS_DVL] != 0.0 and st[_DVL_LOST] == 0.0 and math.isfinite(self._fix_t)
+        if not (psi_agrees and st[_HAS_DVL] != 0.0 and st[_DVL_LOST] == 0.0 and math.isfinite(self._fix_t)
                 and t_ref >= self._fix_t and 0.0 < dt <= DVL_JUDGED_SPAN_S
                 and grew * grew > 9.0 * (var_p + var_x) and abs(grew) > DVL_AGAINST_MPS * dt):
             st[_DVL_AGAINST_RUN] = 0.0
@@ -1499,10 +1756,10 @@ class WallEstimator:
         (:func:`dead_reckoning_variance`); (inf, inf) before the first fix."""
         # (the figures, the fix's time and variance read from the array at once: the copy
         # propagate_state reads)
-        _, sigma_r, _, _, power, fix_t, var_x, var_psi = (
-            self._st[_SIGMA_V:_FIX_VPSI + 1].tolist())
+        _, _, _, _, power, fix_t, var_x, var_psi = self._st[_SIGMA_V:_FIX_VPSI + 1].tolist()
         a = float(t) - fix_t
-        return dead_reckoning_variance((var_x, var_psi), _dr_sigma_v(self._st), sigma_r,
+        return dead_reckoning_variance((var_x, var_psi), _dr_sigma_v(self._st),
+                                       _dr_sigma_r(self._st),
                                        a if a > 0.0 else 0.0,   # max(0, a) (NaN: 0)
                                        power)
 
@@ -1721,7 +1978,10 @@ class BeamUpdater:
         if self.gate_chi2 > 0.0 and nis > self.gate_chi2:
             self.gated += 1
             return False
-        if not est.on_fix(_RangeFix(float(t), x1, psi1), (float(P1[0, 0]), float(P1[1, 1]))):
+        # (a beam's update moves psi by its Kalman gain, not to a fix's own psi: no word on
+        # the gyro, WallEstimator._judge_gyro_by_fix)
+        if not est.on_fix(_RangeFix(float(t), x1, psi1), (float(P1[0, 0]), float(P1[1, 1])),
+                          False):
             return False
         self.P, self.t = P1, float(t)
         self.applied += 1

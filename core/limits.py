@@ -344,3 +344,11 @@ ARDUSUB_YAW_RATE = Limit("yawspeed", -2000.0, 2000.0, "deg/s",
                          "ArduPilot's gyros run at +-2000 deg/s full scale")
 #: SCALED_PRESSURE2 press_abs, hPa: the Bar30 (MS5837-30BA) reads 0-30 bar absolute.
 BAR30_PRESSURE = Limit("press_abs", 0.0, 30000.0, "hPa", "the Bar30 (MS5837-30BA) reads 0-30 bar absolute")
+
+# ------------------------------------------------------------------------------------------
+#: The yaw rate the estimator takes at its intake (``core.fusion.gyro_plausible``), rad/s: the
+#: widest rated range of the gyros the core reads (ArduPilot's 2000 deg/s full scale, wider than
+#: the DSP-3000's 375 deg/s), whatever source handed the sample on (a driver bounds its own
+#: device's range before; a replay, the simulator or another source may not). A sample beyond
+#: it is refused and counted: one of 1e308 rad/s makes the dead-reckoned psi, then x, NaN.
+YAW_RATE_MAX_RAD_S = math.radians(max(GYRO_RATE.hi, ARDUSUB_YAW_RATE.hi))

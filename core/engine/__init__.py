@@ -197,6 +197,7 @@ class Engine(ModeLadder, ControlLaws, Perception, LostWall, Evasion, Ident, Watc
         self._report_to: Callable | None = None
         self._depth_alert_t = -math.inf  # refused depth samples are reported every 10 s at most
         self._dvl_alert_t = -math.inf    # and the DVL's physics gate's refusals likewise
+        self._gyro_alert_t = -math.inf   # and the gyro's refusals (its range, the sonar's word)
 
     def _reset_situation(self) -> None:
         """The corner, wall-end and lost-wall logic start over, the failsafe unlatched (arming
@@ -243,16 +244,25 @@ class Engine(ModeLadder, ControlLaws, Perception, LostWall, Evasion, Ident, Watc
             self._alert("warning", f"{fu.last_dvl_refusal} ({fu.dvl_refused} so far): held "
                                    f"as a lost ping")
 
-    def _dvl_retaken(self) -> None:
-        """The sonar's fixes took again the DVL its verdict refused (core.fusion,
-        ``WallEstimator._retest_dvl``): a warning with the fusion's reason (its words then
-        emptied); a latched FAILSAFE stays until the operator's arm, now with the DVL live."""
+    def _gyro_refused(self, t: float) -> None:
+        """Report the gyro's refusals (beyond its rated range, or the sonar's verdict on it),
+        every 10 s at most (``fusion.last_gyro_refusal`` names them)."""
+        if t - self._gyro_alert_t >= 10.0:
+            self._gyro_alert_t = t
+            fu = self.fusion
+            self._alert("warning", f"{fu.last_gyro_refusal} ({fu.gyro_refused} so far)")
+
+    def _sensor_retaken(self, attr: str) -> None:
+        """The sonar's fixes took again the DVL or the gyro its verdict refused (core.fusion,
+        ``WallEstimator._retest_dvl``, ``_retest_gyro``; ``attr`` its reason's attribute,
+        ``dvl_retaken`` or ``gyro_retaken``): a warning with the fusion's reason (its words
+        then emptied); a latched FAILSAFE stays until the operator's arm, now with it live."""
         fu = self.fusion
         ms = self.mode_state
         latched = ms.mode == FAILSAFE and ms.failsafe.latched
-        self._alert("warning", fu.dvl_retaken + ("; the FAILSAFE stays latched until the "
-                                                 "operator's arm" if latched else ""))
-        fu.dvl_retaken = ""
+        self._alert("warning", getattr(fu, attr) + ("; the FAILSAFE stays latched until the "
+                                                    "operator's arm" if latched else ""))
+        setattr(fu, attr, "")
 
     @property
     def armed(self) -> bool:
@@ -309,10 +319,11 @@ class Engine(ModeLadder, ControlLaws, Perception, LostWall, Evasion, Ident, Watc
         for s in samples:
             typ = type(s)
             if typ is GyroSample:
-                on_gyro(s)
                 n_gyro += 1
-                if s.valid:
+                if on_gyro(s):   # (only a sample taken refreshes the gyro's age)
                     nav_t["gyro"] = s.t
+                elif s.valid:   # (refused: beyond the range, or the sonar's verdict)
+                    self._gyro_refused(t)
             elif typ is AttitudeSample:
                 fu.on_attitude(s)
                 n_att += 1
@@ -495,6 +506,15 @@ class Engine(ModeLadder, ControlLaws, Perception, LostWall, Evasion, Ident, Watc
             return
         self._take_fix(fix, fr)
 
+    def _judges_gyro(self, fix: WallFix) -> bool:
+        """Whether a fix the gate refused may give the sonar's word on the gyro
+        (``WallEstimator.judge_gyro``): a strong one refused only for disagreeing with the
+        estimate (``ladder.contradicts``), not in CORNER (the detector still fits the wall
+        turned from); whatever its angle (a gyro that turns psi the wrong way puts the fixes'
+        angle beyond ``max_jump_psi_deg``: another wall's angle stays apart from the estimate's
+        by the same amount, its growth none, and the verdict's run of growths ends)."""
+        return contradicts(self, fix) and self.mode_state.mode != CORNER
+
     def _judges_dvl(self, fix: WallFix) -> bool:
         """Whether a fix the gate refused may give the sonar's word on the DVL
         (``WallEstimator.judge_dvl``): a strong one refused only for disagreeing with the
@@ -531,11 +551,21 @@ class Engine(ModeLadder, ControlLaws, Perception, LostWall, Evasion, Ident, Watc
             if turn is not None:
                 fix = self._turn_onto(fix, turn)
                 turned = True
-        applied = self.fusion.on_fix(fix, fix_var) if fix.accepted and (apply or turned) else False
-        if apply and not fix.accepted and self._judges_dvl(fix):   # (a good fix refused for
-            self.fusion.judge_dvl(fix, fix_var)   # its innovation: the sonar's word on the DVL)
+        gyro_against = self.fusion.gyro_contradicted_t
+        applied = (self.fusion.on_fix(fix, fix_var, not turned)   # (a turn's psi jumps)
+                   if fix.accepted and (apply or turned) else False)
+        if apply and not fix.accepted and self._judges_gyro(fix):   # (a good fix refused for its
+            # innovation: the sonar's word on the gyro, then on the DVL unless psi disputes)
+            psi_agrees = self.fusion.judge_gyro(fix, fix_var)
+            if self._judges_dvl(fix):
+                self.fusion.judge_dvl(fix, fix_var, psi_agrees)
+        if gyro_against is None and self.fusion.gyro_contradicted_t is not None:
+            self._alert("warning", f"gyro refused: {self.fusion.gyro_verdict_words()}; the "
+                                   f"estimate restarted on the fix at {fix.t:.2f} s")
         if self.fusion.dvl_retaken:   # (the fixes re-tested a refused DVL and took it again)
-            self._dvl_retaken()
+            self._sensor_retaken("dvl_retaken")
+        if self.fusion.gyro_retaken:   # (... or a refused gyro)
+            self._sensor_retaken("gyro_retaken")
         if applied and fr is None:
             self._scan_fix_applied(fix, fix_var)
         self.last_fix = fix

@@ -96,14 +96,15 @@ class Commands:
             return {"ok": False, "op": "arm",
                     "error": f"already armed in {ms.mode}: arm starts afresh only from "
                              f"{' or '.join(ARM_FROM)} (disarm first); nothing changed"}
-        against = self.fusion.dvl_contradicted_t
+        against = {"DVL": self.fusion.dvl_contradicted_t,
+                   "gyro": self.fusion.gyro_contradicted_t}   # (the sonar's verdicts in force)
+        excused = tuple(dev.lower() for dev, t in against.items() if t is not None)
         if ms.failsafe.latched:
-            # the sonar's verdict on the DVL (core.fusion) refuses its samples until the
-            # operator's arm: a DVL stale for that alone is this core's doing, not the device's,
+            # the sonar's verdict on the DVL or the gyro (core.fusion) refuses its samples until
+            # the operator's arm: a device stale for that alone is this core's doing, not the device's,
             # and this arm ends it (the DVL's age then counts from the arm, as every device's:
             # the watchdog trips again if it does not answer); else no arm could end the verdict
-            problem = (self._nav_problem(self.t, ("dvl",) if against is not None else ())
-                       or self._link_problem(self.t))
+            problem = self._nav_problem(self.t, excused) or self._link_problem(self.t)
             if problem:
                 return {"ok": False, "op": "arm", "error": f"cannot arm: {problem}"}
         try:
@@ -128,9 +129,10 @@ class Commands:
         why = ""
         if keep_out is not None:
             self.station_hold, why = keep_out
-        if against is not None:   # (fusion.reset above ended it)
-            why += (f"; the DVL taken again: the sonar's verdict of {against:.2f} s against it "
-                    f"ended by this arm (the next fixes judge it again)")
+        for dev, t in against.items():
+            if t is not None:   # (fusion.reset above ended it)
+                why += (f"; the {dev} taken again: the sonar's verdict of {t:.2f} s against it "
+                        f"ended by this arm (the next fixes judge it again)")
         self.set_mode(SEARCHING, "armed by operator" + why)
         ms.ident = ms.ident_end = None
         return {"ok": True, "op": "arm", "applied": {"armed": self.armed, "mode": self.mode}}

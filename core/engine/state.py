@@ -37,7 +37,7 @@ from typing import Any
 
 import numpy as np
 
-from core.fusion import DVL_RETEST_STATE
+from core.fusion import DVL_RETEST_STATE, GYRO_VERDICT_STATE
 
 #: the schema version of :class:`EngineState` (a recording with another one is refused)
 STATE_VERSION = 3   # 2: the mode machine's state one record, mode_state; 3: WALL END's runs in time
@@ -106,6 +106,7 @@ NOT_STATE: dict[str, dict[str, tuple[str, str]]] = {
         "_report_to": (CONFIG, "wiring: that link's report method, or None"),
         "_dvl_alert_t": (EPHEMERAL, "when the DVL's physics gate last alerted (its alerts' "
                                     "rate only; a key added after STATE_VERSION 3's recordings)"),
+        "_gyro_alert_t": (EPHEMERAL, "when the gyro's refusals last alerted (their rate only)"),
         "_report_error": (EPHEMERAL, "the last failure of the link's report (display)"),
         "_journal_t": (EPHEMERAL, "within a tick only: its time for the law to take it into "
                                   "the tuning journal (NaN between ticks, and once the law "
@@ -152,6 +153,11 @@ NOT_STATE: dict[str, dict[str, tuple[str, str]]] = {
         "last_dvl_refusal": (EPHEMERAL, "the DVL's physics gate's last refusal (display)"),
         "dvl_retaken": (EPHEMERAL, "why the re-test took the DVL again: the engine's alert "
                                    "empties it the tick it is set"),
+        "gyro_refused": (EPHEMERAL, "the gyro's refusals counted (display and alerts)"),
+        "last_gyro_refusal": (EPHEMERAL, "the gyro's last refusal (display)"),
+        "last_gyro_refusal_t": (EPHEMERAL, "its sample's time (a stale gyro's reason)"),
+        "gyro_retaken": (EPHEMERAL, "why the re-test took the gyro again: the engine's alert "
+                                    "empties it the tick it is set"),
     },
     "detector": {
         "_compare_fits": (CONFIG, "whether the alternative fits run: display only"),
@@ -407,7 +413,8 @@ ADDED_SINCE = {"engine": {"_corner_run": None, "_pre_turn": None, "_detector_cha
                "detector._gate": {"_gated": []},
                "fusion": {"_dvl_against_run": 0.0, "_dvl_against_t": 0.0,
                           "_dvl_against_rate": 0.0, "_dvl_ref_t": 0.0, "_dvl_ref_d": 0.0,
-                          **dict.fromkeys(DVL_RETEST_STATE, 0.0)}}
+                          **dict.fromkeys(DVL_RETEST_STATE, 0.0),
+                          **dict.fromkeys(GYRO_VERDICT_STATE, 0.0)}}
 
 
 def restore(engine: Any, state: EngineState) -> None:

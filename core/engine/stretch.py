@@ -102,8 +102,9 @@ from core.engine.ladder import CALM_KEY
 from core.engine.laws import ControlLaws
 from core.engine.machine import calm_watches_hold
 from core.fusion import (_AGE, _DR, _T, _CODE, _PSI, _R, _THETA, _PHI, _U, _V, _VAR_X,
-                         _W, _X, _YDOT, _Z, DEPTH_FIRST, DEPTH_IN_GATE, depth_gate,
-                         intake_attitude, intake_dvl, intake_gyro, propagate_state)
+                         _W, _X, _YDOT, _Z, DEPTH_FIRST, DEPTH_IN_GATE, GYRO_PLAUSIBLE,
+                         depth_gate, gyro_plausible, intake_attitude, intake_dvl, intake_gyro,
+                         propagate_state)
 from core.messages import (AttitudeSample, DepthSample, DvlSample, GyroSample, SonarDetection,
                            slot_maker)
 from core.sample_rows import (KIND_ATT, KIND_DEPTH, KIND_DVL, KIND_GYRO, KIND_SONAR, ROW_COLUMNS,
@@ -159,13 +160,19 @@ PERIOD_RING = 500
 @njit(cache=True)
 def _prescan(rows: np.ndarray, m: int, st: np.ndarray, gate: float, rate: float) -> bool:
     """Whether the rows ``rows[:m]`` take the quiet intake: every row of the four kinds,
-    every depth the gate takes (:func:`core.fusion.depth_gate`) and every valid DVL sample
+    every depth the gate takes (:func:`core.fusion.depth_gate`), every valid DVL sample
     the physics gate takes (:func:`core.fusion.intake_dvl`: a refusal is reported in
-    Python), judged on a copy of ``st``: nothing written."""
+    Python) and every gyro sample its gate takes (:func:`core.fusion.gyro_plausible`:
+    likewise, and only a sample taken refreshes the gyro's age), judged on a copy of ``st``:
+    nothing written."""
     scratch = st
     copied = False
     for j in range(m):
         kind = rows[j, 0]
+        if kind == KIND_GYRO:
+            if gyro_plausible(st, rows[j, 2]) != GYRO_PLAUSIBLE:
+                return False
+            continue
         if kind == KIND_DEPTH or (kind == KIND_DVL and rows[j, 6] != 0.0):
             if not copied:
                 scratch = st.copy()

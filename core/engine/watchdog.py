@@ -66,8 +66,17 @@ class Watchdog:
     def _stale_because(self, dev: str) -> str:
         """What made the stale navigation device ``dev`` stale when this core did (its words
         for the FAILSAFE's reason, "" otherwise): a DVL whose samples the sonar's verdict
-        refuses (core.fusion: ``WallEstimator.dvl_verdict_words``)."""
-        words = self.fusion.dvl_verdict_words() if dev == "dvl" else ""
+        refuses (core.fusion: ``WallEstimator.dvl_verdict_words``), or a gyro likewise
+        (``gyro_verdict_words``) or whose samples since the last taken were refused (beyond
+        the gyros' rated range: ``last_gyro_refusal``)."""
+        fu = self.fusion
+        words = ""
+        if dev == "dvl":
+            words = fu.dvl_verdict_words()
+        elif dev == "gyro":
+            words = fu.gyro_verdict_words()
+            if not words and fu.last_gyro_refusal_t >= self._nav_t.get("gyro", -math.inf):
+                words = fu.last_gyro_refusal
         return f", its samples refused: {words}" if words else ""
 
     def _nav_stale(self, dev: str, t: float) -> bool:
