@@ -1548,7 +1548,8 @@ class WallEstimator:
         against = self._st[_GY_AGAINST_T]
         agrees = self._judge_gyro_by_fix(tc, psi, float(variance[1]), False)
         if self._st[_GY_AGAINST_T] != against:   # (the verdict, on this fix)
-            self._restart_on(tc, x, psi, (float(variance[0]), float(variance[1])))
+            if self._restart_on(tc, x, psi, (float(variance[0]), float(variance[1]))):
+                self._st[_GY_REF_D] = 0.0   # (psi judged from it as from an applied fix)
         return agrees
 
     def gyro_verdict_words(self) -> str:

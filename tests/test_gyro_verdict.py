@@ -4,8 +4,8 @@ gyro (``WallEstimator._judge_gyro_by_fix``: the fixes' change of psi against the
 yaw rate, the DVL's verdict's shape), its re-test (``_retest_gyro``), the DVL not judged on a
 fix whose psi disputes the estimate's, and only a sample taken refreshing the gyro's age.
 
-The flights: the paper's calm wall in a 0.1 m/s current, the gyro's sign flipped from 10 s or
-3 rad/s added from 40 s (before this, the vehicle spun to 0.15 m from the wall and the FAILSAFE
+The flights: the paper's calm wall in a 0.1 m/s current, the gyro's sign flipped or 3 rad/s
+added from 10 s (before this, the vehicle spun to 0.15 m from the wall and the FAILSAFE
 blamed the healthy DVL); every sample 1e308 rad/s (before, the estimate NaN while fixes were
 accepted): tick by tick (``Engine.tick``) and through the compiled quiet tick
 (``Engine.quiet_tick`` between the frames), the two the same tick for tick.
@@ -160,9 +160,12 @@ speed_mps = 0.1
 direction_deg = 0.0
 """, "calm-current", "tests/test_gyro_verdict.py")
 
-#: the faults: the sign flipped from 10 s; +3 rad/s from 40 s; 1e308 rad/s from 10 s
-FAULTS = {"flipped": (10.0, lambda r: -r), "biased": (40.0, lambda r: r + 3.0),
-          "huge": (10.0, lambda r: 1e308)}
+#: the faults from 10 s (SERVOING settled 2.44 m off the wall): the sign flipped; +3 rad/s;
+#: 1e308 rad/s
+FAULTS = {"flipped": lambda r: -r, "biased": lambda r: r + 3.0, "huge": lambda r: 1e308}
+FAULT_S = 10.0
+#: the flights, s: the verdict comes at 19 s (flipped: once the vehicle turns), 11 s (biased)
+SECONDS = 30.0
 
 
 class _Faulty:
@@ -182,11 +185,10 @@ class _Faulty:
 
 def fly(fault: str, quiet: bool, seconds: float):
     """The flight (``quiet``: through the compiled quiet tick between frames): each tick's
-    (t, mode, reason, tau), the true clearance of the sonar's point, the engine, the
+    (t, mode, reason, tau, the estimate's x and psi), the true clearance of the sonar's point, the engine, the
     simulator."""
     sim, link, cfg = build(CALM_CURRENT, 1, "fix")
-    t0, f = FAULTS[fault]
-    polled = Polled(_Faulty(link, t0, f))
+    polled = Polled(_Faulty(link, FAULT_S, FAULTS[fault]))
     eng = Engine(polled, cfg)
     assert eng.command({"op": "arm"})["ok"]
     rows = np.zeros((16, 8))
@@ -197,7 +199,8 @@ def fly(fault: str, quiet: bool, seconds: float):
             rows, _ = quiet_step(eng, polled, rows)
         else:
             eng.tick()
-        records.append((eng.t, eng.mode, eng.mode_reason, eng.tau.tolist()))
+        est = eng.estimate
+        records.append((eng.t, eng.mode, eng.mode_reason, eng.tau.tolist(), est.x, est.psi))
         x, psi, z, yd, p = true_wall_state_and_sonar(sim.eta, sim.nu,
                                                      followed_wall(sim.world, sim.eta))
         clear.append(sim.world.clearance(np.asarray(p)))
@@ -224,20 +227,20 @@ def assert_gyro_judged(records, clear, eng, sim, fault: str):
     fs = [r for r in records if r[1] == FAILSAFE]
     assert fs and "navigation stale: gyro" in fs[0][2], fs[:1]
     assert not sim.contacts, sim.contacts[:3]
-    assert float(clear.min()) >= 0.5, float(clear.min())
-    assert math.isfinite(eng.estimate.x) or eng.fusion.fix_age(eng.t) > 1.0
+    assert float(clear.min()) >= 2.0, float(clear.min())
+    assert all(math.isfinite(r[4]) and math.isfinite(r[5]) for r in records if r[0] > 1.0)
 
 
 @pytest.mark.parametrize("fault", ["flipped", "biased", "huge"])
 def test_a_faulty_gyro_in_a_current_is_refused_and_named_tick_by_tick(fault):
-    assert_gyro_judged(*flight(fault, False, 80.0), fault)
+    assert_gyro_judged(*flight(fault, False, SECONDS), fault)
 
 
 @pytest.mark.parametrize("fault", ["flipped", "biased", "huge"])
 def test_a_faulty_gyro_in_a_current_through_the_stretch_as_tick_by_tick(fault):
-    got = flight(fault, True, 80.0)
+    got = flight(fault, True, SECONDS)
     assert_gyro_judged(*got, fault)
-    ref = flight(fault, False, 80.0)
+    ref = flight(fault, False, SECONDS)
     for i, (a, b) in enumerate(zip(ref[0], got[0])):
         assert a == b, f"tick {i} (t = {a[0]:.2f} s) differs"
 
