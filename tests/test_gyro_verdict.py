@@ -193,10 +193,12 @@ def fly(fault: str, quiet: bool, seconds: float):
     assert eng.command({"op": "arm"})["ok"]
     rows = np.zeros((16, 8))
     records, clear = [], []
+    eng.quiet_ticks = [0, 0]   # (flown compiled: before the fault, from it on)
     for _ in range(int(round(seconds / cfg.period_s))):
         link.advance(cfg.period_s)
         if quiet:
-            rows, _ = quiet_step(eng, polled, rows)
+            rows, mode = quiet_step(eng, polled, rows)
+            eng.quiet_ticks[eng.t >= FAULT_S] += mode is not None
         else:
             eng.tick()
         est = eng.estimate
@@ -242,7 +244,10 @@ def test_a_faulty_gyro_in_a_current_through_the_stretch_as_tick_by_tick(fault):
     assert_gyro_judged(*got, fault)
     ref = flight(fault, False, SECONDS)
     for i, (a, b) in enumerate(zip(ref[0], got[0])):
-        assert a == b, f"tick {i} (t = {a[0]:.2f} s) differs"
+        assert repr(a) == repr(b), f"tick {i} (t = {a[0]:.2f} s) differs"   # (NaN: repr)
+    before, after = got[2].quiet_ticks   # (SERVOING's calm ticks flown compiled; the flipped
+    assert before > 300 and (after > 300 or fault != "flipped"), got[2].quiet_ticks   # gyro's
+    # samples taken by the compiled intake until the verdict; a refused one is the Python tick's)
 
 
 @pytest.mark.slow
