@@ -1640,13 +1640,8 @@ class WallEstimator:
             bound = 9.0 * (st[_GSH_REF_VAR] + var_psi)
             agree = grew * grew <= bound and abs(grew) <= GYRO_AGAINST_RAD_S * dt
             count = 1.0 if seen * seen > bound else 0.0   # (a turn: evidence of the sign)
-        st[_GSH_AGREE] = st[_GSH_AGREE] + count if agree else 0.0
-        if live:
-            st[_GSH_REF_T], st[_GSH_REF_PSI], st[_GSH_REF_S], st[_GSH_REF_VAR] = (tc, psi,
-                                                                                 turned, var_psi)
-        else:
-            st[_GSH_REF_T] = 0.0
-        if st[_GSH_AGREE] >= GYRO_RETAKE_FIXES and applied:
+        if self._retest_counted(_GSH_REF_T, (tc, psi, turned, var_psi) if live else None,
+                                agree, count, GYRO_RETAKE_FIXES, applied):
             self.gyro_retaken = (
                 f"gyro taken again: {st[_GSH_AGREE]:.0f} sonar fixes in a row over a turn to "
                 f"{tc:.2f} s agree with its samples (the last a yaw rate {st[_GSH_ERR]:+.2f} "
@@ -1723,12 +1718,8 @@ class WallEstimator:
             st[_SH_ERR] = grew / dt
             agree = (grew * grew <= 9.0 * (st[_SH_REF_VAR] + var_x)
                      and abs(grew) <= DVL_AGAINST_MPS * dt)
-        st[_SH_AGREE] = st[_SH_AGREE] + 1.0 if agree else 0.0
-        if live:
-            st[_SH_REF_T], st[_SH_REF_X], st[_SH_REF_S], st[_SH_REF_VAR] = tc, x, moved, var_x
-        else:
-            st[_SH_REF_T] = 0.0
-        if st[_SH_AGREE] >= DVL_RETAKE_FIXES and applied:
+        if self._retest_counted(_SH_REF_T, (tc, x, moved, var_x) if live else None, agree, 1.0,
+                                DVL_RETAKE_FIXES, applied):
             self.dvl_retaken = (
                 f"DVL taken again: {st[_SH_AGREE]:.0f} sonar fixes in a row to {tc:.2f} s agree "
                 f"with its samples (the last a distance rate {st[_SH_ERR]:+.2f} m/s off, within "
@@ -1737,6 +1728,23 @@ class WallEstimator:
                 f"m/s off)")
             st[_DVL_AGAINST_RUN:_SH_ERR + 1] = 0.0
             st[_DVL_REF_T] = tc   # (the verdict judges again from this applied fix)
+
+    def _retest_counted(self, ref: int, fix, agree: bool, count: float, fixes: int,
+                        applied: bool) -> bool:
+        """A re-test's count at a fix (:meth:`_retest_dvl`, :meth:`_retest_gyro`: their
+        figures from ``ref``, the last re-tested fix's capture time, then its value, the sum
+        at it, its variance and the fixes in a row that agreed): ``count`` more when it
+        ``agree``-s, else 0; the fix (its capture time, value, sum, variance) the next one's
+        reference, or None (the samples not fresh: no reference). Returns whether ``fixes``
+        agreed in a row, this one applied: the sensor taken again (the caller's words, then
+        its figures cleared)."""
+        st = self._st
+        st[ref + 4] = st[ref + 4] + count if agree else 0.0
+        if fix is not None:
+            st[ref], st[ref + 1], st[ref + 2], st[ref + 3] = fix
+        else:
+            st[ref] = 0.0
+        return st[ref + 4] >= fixes and applied
 
     def _refuse(self, why: str) -> bool:
         self.fixes_refused += 1
