@@ -219,6 +219,10 @@ def feed(stream: str, out: str) -> dict:
     ring's records and a batch's end as ``_child`` has them (``_take_batch``), the close; thread
     CPU s of it, and the file's counters."""
     import core.recording.process as P
+    try:   # the child's side: its own module since session 18 (an older tree's in process)
+        import core.recording.child as C
+    except ImportError:
+        C = P
     with open(stream, "rb") as fh:
         data = fh.read()
     frames, at, L = [], 0, P._LEN
@@ -235,10 +239,10 @@ def feed(stream: str, out: str) -> dict:
     fd, mm = P._shared_ring(size)
     c0 = time.thread_time()
     copying = 0.0
-    rec = P._ChildRecorder(out, frame_every=frame_every, max_pending_frames=max_frames,
+    rec = C._ChildRecorder(out, frame_every=frame_every, max_pending_frames=max_frames,
                            flush_s=flush_s, lossless=True)
-    ring = P._RingReader(rec, fd, size)
-    take = getattr(P, "_take_batch", None) or _take_batch_before
+    ring = C._RingReader(rec, fd, size)
+    take = getattr(C, "_take_batch", None) or _take_batch_before
     for raw, start, chunk in frames[1:]:
         msg = pickle.loads(raw)
         if msg[0] == "close":

@@ -43,7 +43,7 @@ from numba import njit
 
 from core.blas import gemv
 from core.fossen import (SONAR_LEVER_ARM, J1_nb, J1_rows_nb, coriolis_matrix, damping_matrix,
-                         restoring_forces, rigid_body_mass, wrap, wrap_nb)
+                         restoring_forces, rigid_body_mass, terminal_speed, wrap, wrap_nb)
 from core.fusion import along_wall_rate
 from core.actuator_monitor import surge_step_sonar
 from core.tuning import segment_update
@@ -994,17 +994,6 @@ EVADE_HEADING_DEG = (45.0, 80.0)
 EVADE_ASTERN_FRACTION = 0.5
 #: natural frequency of the evasion's yaw loop, rad/s (critically damped)
 EVADE_YAW_OMEGA = 4.0
-
-
-def terminal_speed(force: float, d_lin: float, d_quad: float) -> float:
-    """The steady speed at which the damping ``d_lin v + d_quad v |v|`` balances ``force``
-    (one DOF of the nominal model's D), m/s, signed as ``force``."""
-    f = abs(float(force))
-    if d_quad > 0.0:
-        v = (-d_lin + math.sqrt(d_lin * d_lin + 4.0 * d_quad * f)) / (2.0 * d_quad)
-    else:
-        v = f / d_lin if d_lin > 0.0 else math.inf
-    return math.copysign(v, force)
 
 
 def evasion_heading(surge_force_N: float, model: "NominalModel", side: int,

@@ -227,3 +227,14 @@ def restoring_forces(W: float, B: float, r_g, r_b, phi: float, theta: float) -> 
         (zg * W - zb * B) * st + (xg * W - xb * B) * ct * cf,
         -(xg * W - xb * B) * ct * sf - (yg * W - yb * B) * st,
     ))
+
+
+def terminal_speed(force: float, d_lin: float, d_quad: float) -> float:
+    """The steady speed at which the damping ``d_lin v + d_quad v |v|`` balances ``force``
+    (one DOF of the nominal model's D), m/s, signed as ``force``."""
+    f = abs(float(force))
+    if d_quad > 0.0:
+        v = (-d_lin + math.sqrt(d_lin * d_lin + 4.0 * d_quad * f)) / (2.0 * d_quad)
+    else:
+        v = f / d_lin if d_lin > 0.0 else math.inf
+    return math.copysign(v, force)

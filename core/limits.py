@@ -228,13 +228,13 @@ def vehicle_velocity_bounds(model) -> tuple[tuple[float, ...], tuple[float, ...]
     """The DVL's physics gate's figures from the nominal model (``core.control.NominalModel``:
     its M, Dl, Dq and tau_max): per body axis x, y, z the speed bound over the ground, m/s,
     ``v_b = VEHICLE_SPEED_MARGIN v_t + WATER_SPEED_MAX_MPS`` with ``v_t`` the terminal speed
-    under full thrust (``core.control.terminal_speed``), and the acceleration bound, m/s^2,
+    under full thrust (``core.fossen.terminal_speed``), and the acceleration bound, m/s^2,
     ``(tau_max + D(v_b) v_b) / M_ii + r_t v_b'``: full thrust and the drag at the speed bound
     together, plus the body frame's turn at the terminal yaw rate ``r_t`` carrying the other
     horizontal axis' bound ``v_b'`` (eq. 3's Coriolis term; none on z); and
     :data:`DVL_SAMPLE_NOISE_MPS`. Reference vehicle: 2.08, 1.48, 1.66 m/s; about 7.5, 6.4,
     5.8 m/s^2 (1.5 m/s in a 5 Hz ping's 0.2 s)."""
-    from core.control import terminal_speed   # (core.control imports what imports this)
+    from core.fossen import terminal_speed   # (numba's import only where the bound is made)
     M, Dl, Dq, tau = (np.asarray(a, dtype=float) for a in (model.M, model.Dl, model.Dq,
                                                            model.tau_max))
     speed = [VEHICLE_SPEED_MARGIN * terminal_speed(tau[i], Dl[i], Dq[i]) + WATER_SPEED_MAX_MPS

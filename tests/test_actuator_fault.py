@@ -21,7 +21,8 @@ import pytest
 
 from core.actuator_monitor import SurgeResponseMonitor, surge_model_force, surge_model_force_reference
 from core.clock import run_lockstep
-from core.control import NominalModel, evasion_heading, terminal_speed
+from core.control import NominalModel, evasion_heading
+from core.fossen import terminal_speed
 from core.engine import Engine
 from core.recording import EngineRecorder
 from sim.experiments.campaign import to_toml

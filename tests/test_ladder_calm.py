@@ -197,10 +197,12 @@ def test_a_dvl_lock_lost_while_calm_is_a_navigation_failsafe_at_the_walks_tick()
 
 def test_corners_turned_in_the_tank_circuit_at_the_walks_ticks():
     """tank-circuit (corners: the fixes' wall lines ahead, CORNER, WALL END) in a 0.1 m/s
-    current, 100 s (two corners turned): the same as walking every tick, with calm ticks
-    between the corners."""
+    current, 130 s (two corners turned, at ~82 and ~121 s: since session 18 the along-wall loop
+    holds the asked speed against the current's part along the wall, which had carried the
+    vehicle to both within 100 s): the same as walking every tick, with calm ticks between
+    the corners."""
     sc, seed = _scenario("tank-circuit", (0.1, 45.0), [], 1)
-    calm = _fly_both(sc, seed, 100.0, {})
+    calm = _fly_both(sc, seed, 130.0, {})
     modes = [e[3] for e in calm["events"] if e[0] == "mode"]
     assert modes.count("CORNER") == 2, modes
     assert calm["calm"].count("SERVOING") > 0.5 * sum(1 for t in calm["ticks"] if t[1] == "SERVOING")

@@ -105,9 +105,12 @@ def test_a_heartbeat_gap_keeps_the_integrators_a_later_stuck_surge_is_held_off(f
     r = flights[("4 s gap then stuck, 0.1 m/s", "tick")]
     assert r["contacts"] == 0 and r["closest_m"] > 1.0, r["closest_m"]
     assert not [why for _, m, why in r["modes"] if m == "FAILSAFE" and "surge" in why], r["modes"]
-    (t, why), = _alerts(r, "alarm", "surge not responding")
-    assert 68.0 < t < 72.0 and "N astern; the sea pushes it onto the wall (the distance " \
-        "integrator held" in why and why.endswith(": not disarmed"), why
+    alarms = _alerts(r, "alarm", "surge not responding")
+    assert alarms and 68.0 < alarms[0][0] < 72.0, alarms
+    # (session 18's w2cut: a surge fault never disarms; the evasion names what the sea does)
+    held = [why for _, why in alarms if "the sea pushes it onto the wall (the distance "
+            "integrator held" in why]
+    assert held and all("not disarmed" in why for why in held), alarms
 
 
 @pytest.mark.parametrize("name", list(FLIGHTS))

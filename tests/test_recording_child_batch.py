@@ -14,7 +14,7 @@ import pytest
 
 from core.recording import schemas as S
 from core.recording import writer as W
-from core.recording.process import _ChildRecorder
+from core.recording.child import _ChildRecorder
 from test_recording_full_disk import SimulatedFullDisk
 
 _TOPICS = [(S.TICK_TOPIC, S.TICK_SCHEMA), (S.POLL_TOPIC, S.POLL_SCHEMA),

@@ -47,7 +47,7 @@ def test_the_childs_file_sent_to_the_disk_as_it_goes_is_finished_with_every_mess
     real = os.fdatasync
     monkeypatch.setattr(C, "SYNC_BYTES", 64 << 10)
     monkeypatch.setattr(P.os, "fdatasync", lambda fd: (synced.append(fd), real(fd))[1])
-    rec = P._ChildRecorder(tmp_path / "synced.mcap", lossless=True, flush_s=0.0)
+    rec = C._ChildRecorder(tmp_path / "synced.mcap", lossless=True, flush_s=0.0)
     n = _write_batches(rec, _items(3, n=600), after=_sync_taken)
     rec.close()
     assert rec.failure is None
@@ -65,7 +65,7 @@ def test_a_disk_error_sending_the_childs_file_to_the_disk_stops_it_unfinished_an
     monkeypatch.setattr(C, "SYNC_BYTES", 64 << 10)
     monkeypatch.setattr(P.os, "fdatasync", failing)
     path = tmp_path / "eio.mcap"
-    rec = P._ChildRecorder(path, lossless=True, flush_s=0.0)
+    rec = C._ChildRecorder(path, lossless=True, flush_s=0.0)
     _write_batches(rec, _items(4, n=300))
     rec.close()
     assert rec.failure is not None
@@ -84,13 +84,13 @@ def test_a_sync_asked_for_is_done_even_when_the_close_comes_before_the_thread_ru
     monkeypatch.setattr(C, "SYNC_BYTES", 64 << 10)
     monkeypatch.setattr(P.os, "fdatasync", failing)
     go = threading.Event()
-    loop = P._ChildRecorder._sync_loop
+    loop = C._ChildRecorder._sync_loop
 
     def held(self):
         go.wait()
         loop(self)
-    monkeypatch.setattr(P._ChildRecorder, "_sync_loop", held)
-    rec = P._ChildRecorder(tmp_path / "late.mcap", lossless=True, flush_s=0.0)
+    monkeypatch.setattr(C._ChildRecorder, "_sync_loop", held)
+    rec = C._ChildRecorder(tmp_path / "late.mcap", lossless=True, flush_s=0.0)
     due = rec._sync_due
 
     class Told(threading.Event):   # the thread let go once the close has said stop

@@ -1,5 +1,5 @@
 """The lockstep recorder's child writes a ring row's tick and poll as CDR in one ``struct`` pack
-(``core.recording.process._RingReader._row_spec``): the bytes of the tick's record
+(``core.recording.child._RingReader._row_spec``): the bytes of the tick's record
 (``core.recording.base.tick_record``) by ``core.recording.cdr.tick_cdr`` and of the poll's
 samples by ``item_messages``, for every row; read back, the JSON record made JSON-safe."""
 from __future__ import annotations
@@ -11,7 +11,8 @@ import random
 from core.jsonable import jsonable
 from core.recording import cdr
 from core.recording.base import estimate_record, tick_record
-from core.recording.process import _TICK_HEAD, _RingReader
+from core.recording.child import _RingReader
+from core.recording.process import _TICK_HEAD
 
 _ERROR_KEYS = ("e_x", "e_psi", "e_z", "e_u")
 _NAMES = {0: "wall_follow", 1: _ERROR_KEYS, 2: 'odd "100%" mode', 3: ("a%d", "b%%", "c\u00e9", "d"),
@@ -124,7 +125,7 @@ class _Taken:
     _tf_done, _closed = True, False
 
     def __init__(self) -> None:
-        from core.recording.process import _EngineTime
+        from core.recording.child import _EngineTime
         self.engine_t, self.got, self.counts = _EngineTime(), [], []
 
     def write_encoded(self, msgs: list, ends: list) -> None:
@@ -149,7 +150,8 @@ def test_a_tick_row_with_its_poll_read_from_the_ring_gives_its_parts_messages():
     import struct
     from core import messages as M
     from core.recording import schemas as S
-    from core.recording.process import _RING_AT, _RingReader as R
+    from core.recording.child import _RingReader as R
+    from core.recording.process import _RING_AT
     from core.recording.writer import item_messages, message_bytes
     r = _reader()
     r._sigs, r._rows, r._keys, r.pixels = {}, {}, {}, {}

@@ -28,9 +28,8 @@ from dataclasses import replace as _replace
 import numpy as np
 
 from core.actuator_monitor import EVENTS, surge_step_sonar
-from core.control import (EVADE_HEADING_DEG, evasion_control, evasion_heading, saturate,
-                          terminal_speed)
-from core.fossen import wrap
+from core.control import EVADE_HEADING_DEG, evasion_control, evasion_heading, saturate
+from core.fossen import terminal_speed, wrap
 from core.fusion import Estimate, distance_rate
 from core.engine.config import DVL_FRESH_S, EVADE_SIDE_DEG, TOO_NEAR_HYSTERESIS_M
 from core.engine.ladder import contradicts
@@ -167,7 +166,7 @@ def sea_current_mps(e, t: float) -> float:
     """The speed at which the sea sets the vehicle onto the wall at ``t``, m/s, for the
     evasion's heading: when the distance integrator has learnt the sea (:func:`sea_calm`'s
     conditions) and holds at least :data:`SEA_PUSH_N` off the wall, the current whose drag
-    on the hull is that force (:func:`core.control.terminal_speed` of the surge row's
+    on the hull is that force (:func:`core.fossen.terminal_speed` of the surge row's
     damping), 0 when it holds less; when it cannot tell (ki_x 0, not learnt), inf: the worst
     current, the heading at its upper bound (``core.control.EVADE_HEADING_DEG``; with
     ki_x 0 in 0.2 m/s the current-blind 67 deg closed on the wall)."""

@@ -1105,19 +1105,3 @@ class _Tap(TapLink):
         eng = self._rec._engine
         self._pend.append((samples, link.armed, eng.t if eng is not None else link.now()))
         return samples
-
-
-#: the child's side, in :mod:`core.recording.child` (which imports the writer's modules: this
-#: module, the loop's side, does not), reached from here as before
-_CHILD_NAMES = frozenset(("_child", "_child_main", "_take_batch", "_ChildRecorder", "_RingReader",
-                          "_EngineTime", "STATUS_S", "SYNC_BYTES", "_forked_child"))
-
-
-def __getattr__(name: str) -> Any:
-    if name in _CHILD_NAMES:
-        if name == "_forked_child":
-            from core.recording import fork
-            return fork._forked_child
-        from core.recording import child
-        return getattr(child, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
