@@ -16,7 +16,9 @@ its own reader thread, plus the MAVLink autopilot that carries thrust, arming an
   in the link file's ``mode``. ``fault`` names why not while the vehicle is armed still (its
   heartbeat lost, another flight mode: :func:`autopilot_fault`), ``armed_by_core`` that the
   vehicle's arm is this core's own: the engine holds neutral through a fault and resumes
-  when it clears (core.engine.ladder's ``note_disarmed``).
+  when it clears (core.engine.ladder's ``note_disarmed``); ``takes_commands`` while the
+  heartbeat is lost but the ATTITUDE still arrives: the engine keeps clear of the wall on the
+  sonar then, and ``send_tau`` passes its thrust.
 * ``health()`` -> {"dvl", "gyro", "depth", "sonar", "attitude", "thrusters"} for the
   configured devices. Without a [gyro] the autopilot is the yaw-rate source (ATTITUDE's
   yawspeed, "autopilot AHRS"); without a [depth] the depth source (SCALED_PRESSURE2, the Bar30,
@@ -215,11 +217,13 @@ class HardwareLink:
         return out
 
     def send_tau(self, tau: np.ndarray) -> None:
-        """tau = (X, Y, Z, N), N and N m, shape (4,). Zero thrust unless armed."""
+        """tau = (X, Y, Z, N), N and N m, shape (4,). Zero thrust unless armed, or the vehicle
+        taking the core's commands through a heartbeat loss (:attr:`takes_commands`: the
+        engine keeping clear of the wall on the sonar)."""
         tau = np.asarray(tau, dtype=float).reshape(-1)
         if tau.shape != (4,):
             raise ValueError(f"send_tau: tau must have shape (4,), got {tau.shape}")
-        if not self.armed:
+        if not (self.armed or self.takes_commands):
             tau = np.zeros(4)
         self.autopilot.send_tau(tau)
 
@@ -273,6 +277,19 @@ class HardwareLink:
         now = ap.clock()
         return autopilot_fault(ap.vehicle_armed, ap.heartbeat_age(now), ap.hb.stale_s, ap.target_system,
                                ap.mode, self.linkfile.autopilot.mode, ap.mode_age(now))
+
+    @property
+    def takes_commands(self) -> bool:
+        """The evidence that the vehicle still takes the core's thrust through a heartbeat
+        loss: the last heartbeat said armed in the link file's mode, and the autopilot's
+        ATTITUDE still arrives fresh (a one-way loss: a router dropping one direction, a
+        heartbeat filtered; ArduSub armed obeys MANUAL_CONTROL). Not through a mode switch
+        (MANUAL_CONTROL means something else there)."""
+        ap = self.autopilot
+        now = ap.clock()
+        return (ap.vehicle_armed and ap.heartbeat_age(now) > ap.hb.stale_s
+                and not mode_mismatch(ap.mode, self.linkfile.autopilot.mode)
+                and ap.att.age(now) <= ap.att.stale_s)
 
     def report(self, status: WallStatus) -> None:
         """The engine's wall state to the autopilot link, for a ground station (never raises);

@@ -27,7 +27,12 @@ class Link(Protocol):
     autopilot's heartbeat lost: no news is no disarm; its flight mode switched), ``(reason,
     lasted_s)``, else None -- the engine holds neutral thrust through it, keeps its operator's
     arm and resumes when it clears while the faults add up to ``LINK_FAULT_RESUME_S`` or less
-    within ``LINK_FAULT_WINDOW_S`` (core.engine.config); and
+    within ``LINK_FAULT_WINDOW_S`` (core.engine.config); ``takes_commands``, True during a
+    fault while there is evidence that the vehicle still takes the core's thrust (the
+    autopilot's heartbeat lost but its other messages, its ATTITUDE, arriving fresh: a one-way
+    loss, which leaves ArduSub armed and obeying MANUAL_CONTROL) -- the engine then keeps clear
+    of the wall on the sonar through the fault (core.engine.ladder ``link_fault_keeps_clear``),
+    and the link must pass the thrust it is sent then though ``armed`` is False; and
     ``armed_by_core``, True while the vehicle's arm is the one this core asked for (a later
     armed heartbeat is then not "another station's").
     """

@@ -24,7 +24,11 @@ DISARMED   not armed by the operator, or the link disarmed. Zero thrust, always.
            ladder's guards (SERVOING, TOO NEAR inside the standoff; SEARCHING without a fresh
            fix, kept off a dead-reckoned wall). Once the link faults add up to over
            ``LINK_FAULT_RESUME_S`` (15 s) within ``LINK_FAULT_WINDOW_S`` (60 s) -- one long
-           fault, or a heartbeat that flaps -- the arm ends. A vehicle armed
+           fault, or a heartbeat that flaps -- the arm ends. While the link gives evidence
+           that the vehicle still takes the core's commands (its ``takes_commands``: the
+           heartbeat lost, the autopilot's attitude arriving) and the sonar has a fresh fix,
+           the fault is instead FAILSAFE keeping clear of the wall on the sonar (an armed
+           mode: DISARMED stays zero thrust), latched beyond the 15 s. A vehicle armed
            from elsewhere (a pilot in QGroundControl, a spoofed heartbeat) leaves the core here
            with zero thrust and the reason :data:`FOREIGN_ARM_REASON` (and a warning); the
            core's own arm outliving the operator's, ``CORE_ARM_REASON``.
@@ -431,6 +435,12 @@ TRANSITIONS: tuple[Transition, ...] = (
                when='a link call (poll, send_tau) raising: "link error: ..."',
                does='zero thrust, the link disarmed, latched',
                sketch='a link call raising', frm_text='any mode', guard='_link_error'),
+    Transition(ALL, M.FAILSAFE, 'disarmed',
+               when='a link fault, the operator\'s arm in force, the autopilot\'s heartbeat lost but the link\'s evidence that the vehicle still takes the core\'s commands (its `takes_commands`: the autopilot\'s attitude still arriving; a one-way loss leaves ArduSub armed and obeying MANUAL_CONTROL, so neutral thrust lets a current carry it onto the wall) and a sonar fix accepted within `lost_wall_timeout_s`: "link fault: autopilot heartbeat lost (...): keeping clear of the wall on the sonar while the autopilot\'s attitude arrives (a fix 0.3 s old puts it 2.48 m away): holding off it at 2.50 m, neutral thrust if either goes; the flight resumes if the link reports armed again within 15 s of link faults in any 60 s"; again, latched, once the link faults add up to over `LINK_FAULT_RESUME_S` within `LINK_FAULT_WINDOW_S` ("...; the link in fault 15.0 s of the last 60 s, for over 15 s: keeping clear ...; the operator must arm again"). Not from another latched FAILSAFE',
+               does='keeping clear of the wall on the sonar as the navigation FAILSAFE does (eqs. 7-8 holding `hold_off_distance`, no along-wall motion; the integrators kept), the thrust sent though the link does not report armed; the evidence or the sonar gone, DISARMED\'s neutral thrust (beyond the 15 s, zero: the arm ended). Latched beyond the 15 s: never resumes by itself',
+               sketch='link fault, attitude fresh: keep clear on the sonar', frm_text='any armed mode',
+               to_text='FAILSAFE (link fault, on the sonar)',
+               guard='link_fault_keeps_clear', enter='keep_clear_through_link_fault'),
     Transition(ALL, M.DISARMED, 'disarmed',
                when='the link reports disarmed (the autopilot\'s failsafe, a ground station): "link disarmed (the autopilot reports disarmed): the operator must arm again"; a link fault, the vehicle armed still (its heartbeat lost, its flight mode not the link file\'s): "link fault: autopilot heartbeat lost (...): neutral thrust; the flight resumes if the link reports armed again within 15 s of link faults in any 60 s", the operator\'s arm kept, a warning as it begins, an alarm when a fix during it puts the wall inside the standoff + 0.2 m (the arm ended once the link faults add up to over `LINK_FAULT_RESUME_S`, 15 s, within `LINK_FAULT_WINDOW_S`, 60 s: "...; the link in fault 15.0 s of the last 60 s, for over 15 s: the operator must arm again"); a vehicle armed elsewhere stays DISARMED with FOREIGN_ARM_REASON (the core\'s own arm outliving the operator\'s: CORE_ARM_REASON). A latched FAILSAFE stays',
                does='zero thrust; a later heartbeat saying armed does not resume, but for a link fault\'s end with the arm kept: no new start (the fix since arming and the integrators kept), the ladder\'s rows below judge the estimate',
@@ -440,6 +450,11 @@ TRANSITIONS: tuple[Transition, ...] = (
                does='an "alarm"; the arm stays the operator\'s',
                frm_text='FAILSAFE (surge, disarmed)', to_text='(alarm)',
                guard='surge_cut_closing', enter='note_cut_closing', level='alarm'),
+    Transition((M.FAILSAFE,), M.DISARMED, 'latched',
+               when='keeping clear on the sonar through a link fault, not latched, and the link reports armed again: "link fault over (the link reports armed again): the flight resumes"',
+               does='the flight resumes through the rows below as from a neutral link fault (the operator\'s arm, the fix since arming and the integrators kept)',
+               frm_text='FAILSAFE (link fault, on the sonar)', level='info',
+               guard='link_fault_over', enter='end_link_keep_clear'),
     Transition((M.FAILSAFE,), M.FAILSAFE, 'latched',
                when='a navigation or link problem while keeping clear of the last known wall on dead reckoning: with a fresh sonar fix "... (failsafe action now keeping clear of the wall on the sonar ...)", else "... (failsafe action now zero thrust: no navigation to keep clear of the wall on)"',
                does='keeping clear of the wall on the sonar as the navigation FAILSAFE does (below), or zero thrust until the sonar has a fix',

@@ -629,7 +629,9 @@ class HeartbeatLossLink(SimLink):
     """The simulator's link under ``heartbeat_loss`` faults (sim.faults): while one is on, the
     link reads as :class:`core.hwlink.HardwareLink` does with the autopilot's heartbeat lost
     and the vehicle armed still -- ``armed`` False, ``fault`` the reason and how long it has
-    lasted (:func:`core.hwlink.autopilot_fault`'s) -- and the engine holds neutral thrust;
+    lasted (:func:`core.hwlink.autopilot_fault`'s), ``takes_commands`` while the attitude still
+    arrives -- and the engine keeps clear of the wall on the sonar (neutral thrust without the
+    attitude);
     ``armed_by_core``: the simulator is only ever armed by the core. (A scenario without the
     fault flies :class:`SimLink`, whose ``armed`` is read three times a tick: nothing added.)"""
 
@@ -647,3 +649,13 @@ class HeartbeatLossLink(SimLink):
         if lost is None or not self.sim._armed:
             return None
         return ("autopilot heartbeat lost (simulated; the last said armed)", lost)
+
+    @property
+    def takes_commands(self) -> bool:
+        """While the heartbeat is lost and the vehicle armed, its attitude still arriving (no
+        ``unplugged`` fault on the "attitude" device): the evidence, as
+        :attr:`core.hwlink.HardwareLink.takes_commands` gives it, that the vehicle still obeys
+        the core's thrust (the simulator does: a one-way loss)."""
+        t = self.now()
+        return (self.sim._armed and self.faults.heartbeat_lost(t) is not None
+                and not self.faults.disconnected("attitude", t))

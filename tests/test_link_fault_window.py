@@ -1,6 +1,9 @@
 """A link fault's time is counted over a window, and its resume is no new start (safety review
 17, finding 4).
 
+(Session 18: with the autopilot's attitude arriving through the loss, the fault keeps clear
+of the wall on the sonar instead of neutral thrust: tests/test_heartbeat_loss_current.py.)
+
 Session 16 held neutral thrust through a link fault (the autopilot's heartbeat lost, the vehicle
 armed still) for up to 15 s *per fault*, on a clock that restarted with each fault, and resumed
 in SEARCHING with the fix since arming and the integrators cleared. A heartbeat that flapped
@@ -24,6 +27,8 @@ from core.engine.config import LINK_FAULT_PREFIX
 from flights import FlightPairs, fly_scored
 from test_nav_failsafe import scenario_text
 from test_surge_failsafe_current import STUCK_IN_CURRENT
+
+KEEPS = "keeping clear of the wall on the sonar while the autopilot's attitude arrives"
 
 
 def _gap(start_s: float, duration_s: float) -> str:
@@ -64,38 +69,48 @@ def _alerts(r: dict, level: str, start: str) -> list:
     return [(t, txt) for t, lv, txt in r["alerts"] if lv == level and txt.startswith(start)]
 
 
-def test_a_14_s_gap_in_0_2_m_s_warns_alarms_the_near_fix_and_resumes_into_too_near(flights):
+def test_a_14_s_gap_in_0_2_m_s_keeps_clear_on_the_sonar_and_resumes(flights):
+    """The autopilot's attitude arrives through the loss (a one-way loss: the vehicle hears
+    the core): FAILSAFE keeps clear of the wall on the sonar (tests/test_heartbeat_loss_current.py;
+    before session 18's mend: neutral thrust, a fix 1.19 m from the wall alarmed, the resume
+    into TOO NEAR at 0.29 m), and the flight resumes when the heartbeat comes back within the
+    15 s: no new start, the wall acquired on the fix since arming."""
     r = flights[("14 s gap, 0.2 m/s", "tick")]
     (t_warn, warn), = _alerts(r, "warning", LINK_FAULT_PREFIX + "autopilot heartbeat lost")
-    assert 60.0 <= t_warn < 60.1 and "the operator's arm kept" in warn, warn
-    (t_alarm, alarm), = _alerts(r, "alarm", LINK_FAULT_PREFIX + "a fix at ")
-    assert 60.0 < t_alarm < 74.0 and "inside the standoff" in alarm, alarm
-    t, x = r["t"], r["x"]
-    assert x[np.searchsorted(t, t_alarm)] < 1.3
-    after = [(tm, m, why) for tm, m, why in r["modes"] if tm >= 74.0]
-    # the resume: the fix since arming kept, the wall acquired and TOO NEAR in its first tick
-    # (before: SEARCHING "armed, no wall fix yet" for 8.7 s at 0.14-0.04 m)
-    (t_back, mode, why), (t_off, off, _) = after[:2]
-    assert t_back < 74.1 and mode == "TOO NEAR" and "below the standoff" in why, after
-    assert off == "SERVOING" and t_off - t_back < 5.0
+    assert 60.0 <= t_warn < 60.1 and "the operator's arm kept" in warn and KEEPS in warn, warn
+    assert not _alerts(r, "alarm", LINK_FAULT_PREFIX + "a fix at ")
+    after = [(tm, m, why) for tm, m, why in r["modes"] if tm >= 60.0]
+    (t_keep, keep, why), (t_back, mode, back) = after[:2]
+    assert 60.0 <= t_keep < 60.1 and keep == "FAILSAFE" and KEEPS in why, after
+    assert 74.0 <= t_back < 74.1 and mode == "SERVOING" and back == "wall acquired", after
+    (t_over, over), = _alerts(r, "info", "DISARMED: link fault over")
+    assert t_over == t_back and over.endswith("the flight resumes"), over
     assert not [m for _, m, _ in after if m == "SEARCHING"]
-    assert r["contacts"] == 0 and r["closest_m"] > 0.05, r["closest_m"]
-    assert x[-1] > 1.5          # backed off the wall
+    assert r["contacts"] == 0 and r["closest_m"] > 2.0, r["closest_m"]
+    t, x = r["t"], r["x"]
+    assert np.abs(x[t > 60.0] - 2.5).max() < 0.1   # held off the wall, then servoing on
 
 
-def test_a_flapping_heartbeat_ends_the_arm_named(flights):
+def test_a_flapping_heartbeat_ends_the_arm_named_and_keeps_clear(flights):
     r = flights[("flapping, 0.1 m/s", "tick")]
-    end = [(t, why) for t, m, why in r["modes"] if "must arm again" in why]
+    end = [(t, m, why) for t, m, why in r["modes"] if "must arm again" in why]
     assert end, r["modes"]
-    t_end, why = end[0]
+    t_end, mode, why = end[0]
     # 14 s of the first loss, 0.5 s back, then 1 s of the second: over 15 s in 60 s
     assert 75.4 < t_end < 75.7, t_end
     assert why.startswith(LINK_FAULT_PREFIX + "autopilot heartbeat lost")
-    assert "the link in fault 15.0 s of the last 60 s, for over 15 s: the operator must arm again" \
-        in why, why
+    assert ("the link in fault 15.0 s of the last 60 s, for over 15 s: " + KEEPS) in why, why
+    # the arm ended, latched: the attitude arriving, it keeps clear of the wall (before: zero
+    # thrust) and never resumes by itself
+    assert mode == "FAILSAFE" and [m for tm, m, _ in r["modes"] if tm >= t_end] == ["FAILSAFE"]
     t, tau = r["t"], r["tau"]
-    assert not tau[t > t_end].any()       # the arm ended: zero thrust from then on
-    assert len(_alerts(r, "warning", LINK_FAULT_PREFIX + "autopilot heartbeat lost")) == 2
+    assert np.abs(tau[t > t_end]).max() > 1.0
+    assert r["contacts"] == 0 and r["closest_m"] > 2.0, r["closest_m"]
+    # each loss warned: the two before the latch with the arm kept, the four after latched
+    warns = _alerts(r, "warning", LINK_FAULT_PREFIX + "autopilot heartbeat lost")
+    assert len(warns) == 6 and all(KEEPS in w for _, w in warns), warns
+    assert ["the operator's arm kept" in w for _, w in warns] == [True] * 2 + [False] * 4
+    assert all("latched: the operator must arm again" in w for _, w in warns[2:]), warns
 
 
 def test_a_heartbeat_gap_keeps_the_integrators_a_later_stuck_surge_is_held_off(flights):

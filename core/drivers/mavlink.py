@@ -660,7 +660,10 @@ class MavlinkAutopilot:
     def _current_manual(self, now: float) -> tuple[int, int, int, int]:
         scaling = self.effective_scaling
         with self._state_lock:
-            live = (self._armed and self.hb.age(now) <= self.hb.stale_s
+            # (the heartbeat lost but the ATTITUDE fresh: the vehicle hears the core, which
+            # keeps clear of the wall through it: core.hwlink ``takes_commands``)
+            live = (self._armed and (self.hb.age(now) <= self.hb.stale_s
+                                     or self.att.age(now) <= self.att.stale_s)
                     and now - self._tau_t <= self.command_timeout_s)
             tau = self._tau.copy()
         return scaling.to_manual(tau) if live else NEUTRAL

@@ -450,11 +450,22 @@ class Engine(ModeLadder, ControlLaws, Perception, LostWall, Evasion, Ident, Watc
     def _thrust_is_on(self) -> bool:
         """Whether this tick's thrust is sent: the core armed (its operator and the link),
         a mode that flies (not DISARMED, nor a FAILSAFE but one keeping clear of the wall:
-        the lost-wall "hold", the navigation one on the sonar, ``FLYING_KEEP_CLEAR``)."""
+        the lost-wall "hold", the navigation one on the sonar, ``FLYING_KEEP_CLEAR``). The
+        link not armed, a FAILSAFE keeping clear through a link fault flies while the link's
+        evidence holds (:meth:`_link_fault_flies`)."""
         ms = self.mode_state
         mode = ms.mode
-        return False if (not (ms.operator_armed and self.link.armed) or mode == DISARMED or (
-            mode == FAILSAFE and ms.failsafe.keep_clear not in FLYING_KEEP_CLEAR)) else True
+        return False if (not (ms.operator_armed and (self.link.armed or self._link_fault_flies()))
+                         or mode == DISARMED or (mode == FAILSAFE and ms.failsafe.keep_clear
+                                                 not in FLYING_KEEP_CLEAR)) else True
+
+    def _link_fault_flies(self) -> bool:
+        """A FAILSAFE keeping clear through a link fault (``FailsafeState.link_fault``) while the
+        link says the vehicle takes the core's commands (core.engine.ladder
+        ``link_takes_commands``)."""
+        ms = self.mode_state
+        return (ms.mode == FAILSAFE and ms.failsafe.link_fault
+                and getattr(self.link, "takes_commands", False) is True)
 
     def _run_left_look(self, t: float, est: Estimate, tau: np.ndarray) -> np.ndarray:
         """The surge look a quiet tick left to its law (``_look``) when the law did not run

@@ -18,14 +18,16 @@ from operator import attrgetter
 from core.control import nearest_wall_py as nearest_wall
 from core.fossen import wrap
 from core.fusion import Estimate
-from core.modes import DISARMED, MODE_TABLE, TOO_NEAR, ModeTable, Transition
+from core.modes import DISARMED, FAILSAFE, MODE_TABLE, TOO_NEAR, ModeTable, Transition
 from core.engine.config import (COMPARISON_REJECTIONS, CORE_ARM_REASON, CORNER_DONE_DEG,
                                 FOREIGN_ARM_ALERT_S, FOREIGN_ARM_REASON, HEALTH_CHECK_S,
                                 LINK_FAULT_PREFIX, LINK_FAULT_RESUME_S, LINK_FAULT_RESUMES,
                                 LINK_FAULT_WINDOW_S, STRONG_FIX_FACTOR,
                                 TOO_NEAR_HYSTERESIS_M)
 from core.engine.machine import (ACTIONS, CALM_MARGIN_S, GUARDS, QUIET, STILL, TICK_LOOKS, Calm,
-                                 Situation, action, calm_watches_hold, guard, quiet, still)
+                                 FailsafeState, Situation, action, calm_watches_hold, guard, quiet,
+                                 still)
+from core.engine.watchdog import ON_SONAR
 
 
 #: the calm's key (:class:`core.engine.machine.Calm`): the inputs of the ladder's guards that
@@ -516,6 +518,12 @@ def note_disarmed(e, s: Situation) -> None:
     integrators kept, the ladder's guards judging the estimate: TOO NEAR inside the standoff),
     while the link faults add up to ``LINK_FAULT_RESUME_S`` or less within the last
     ``LINK_FAULT_WINDOW_S``; beyond it the operator's arm ends (a heartbeat that flaps too).
+    While the link gives evidence that the vehicle still takes the core's commands (its
+    ``takes_commands``: the autopilot's heartbeat lost, its attitude still arriving) and the
+    sonar has a fresh fix, the fault keeps clear of the wall on the sonar instead of neutral
+    thrust (:func:`link_fault_keeps_clear`, found here as ``s.found["link keep clear"]``);
+    beyond ``LINK_FAULT_RESUME_S`` too, latched for the operator's arm (a current must not set
+    the vehicle onto the wall when the arm ends); without that evidence, neutral or zero.
     The autopilot reporting disarmed clears the operator's arm: the operator arms again.
     Armed from elsewhere is a precondition, never a trigger, with a warning every
     ``FOREIGN_ARM_ALERT_S``; "elsewhere" is not the core's own arm (the link's
@@ -526,7 +534,18 @@ def note_disarmed(e, s: Situation) -> None:
     why = "link disarmed"
     if ms.operator_armed:
         fault = link_fault(e.link)
-        total = _count_link_fault(e, s.t, fault)
+        keep = _link_fault_keep_clear_words(e, s) if fault is not None else None
+        total = _count_link_fault(e, s.t, fault, keep is not None)
+        if keep is None and ms.failsafe.link_fault:   # the evidence gone: neutral or zero
+            ms.failsafe = FailsafeState()
+        if keep is not None:
+            over = total > LINK_FAULT_RESUME_S
+            s.found["link keep clear"] = (
+                f"{LINK_FAULT_PREFIX}{fault[0]}; the link in fault {total:.1f} s of the last "
+                f"{LINK_FAULT_WINDOW_S:g} s, for over {LINK_FAULT_RESUME_S:g} s: {keep}; the "
+                f"operator must arm again" if over else
+                f"{LINK_FAULT_PREFIX}{fault[0]}: {keep}; {LINK_FAULT_KEEP_RESUMES}", over)
+            return
         if fault is not None and total <= LINK_FAULT_RESUME_S:
             why = f"{LINK_FAULT_PREFIX}{fault[0]}: {LINK_FAULT_RESUMES}"
             _fault_fix_alarm(e, s)
@@ -546,11 +565,13 @@ def note_disarmed(e, s: Situation) -> None:
         ms.fix_since_arm = False
 
 
-def _count_link_fault(e, t: float, fault: tuple[str, float] | None) -> float:
+def _count_link_fault(e, t: float, fault: tuple[str, float] | None,
+                      keeps_clear: bool = False) -> float:
     """The link faults' time within the last ``LINK_FAULT_WINDOW_S`` before ``t``, s, this
     tick's ``fault`` (its reason and how long it has lasted) counted in
     (``Engine._link_faults``, the spans of the window: a fault that goes on extends its span,
-    one that begins after a gap starts a new one, with a warning)."""
+    one that begins after a gap starts a new one, with a warning saying whether it begins
+    keeping clear of the wall, ``keeps_clear``, or at neutral thrust)."""
     window = LINK_FAULT_WINDOW_S
     spans = [sp for sp in e._link_faults if sp[1] > t - window]
     if fault is not None:
@@ -561,8 +582,13 @@ def _count_link_fault(e, t: float, fault: tuple[str, float] | None) -> float:
         else:
             spans.append((start, t, False))
             before = sum(b - max(a, t - window) for a, b, _ in spans[:-1])
-            e._alert("warning", f"{LINK_FAULT_PREFIX}{fault[0]}: neutral thrust, the operator's arm "
-                                f"kept (the link in fault {before:.1f} s of the last {window:g} s "
+            how = ("keeping clear of the wall on the sonar while the autopilot's attitude "
+                   "arrives" if keeps_clear else "neutral thrust")
+            fs = e.mode_state.failsafe
+            arm = ("latched: the operator must arm again" if fs.latched and fs.link_fault
+                   else "the operator's arm kept")
+            e._alert("warning", f"{LINK_FAULT_PREFIX}{fault[0]}: {how}, {arm} "
+                                f"(the link in fault {before:.1f} s of the last {window:g} s "
                                 f"before; the arm ends beyond {LINK_FAULT_RESUME_S:g} s)")
     e._link_faults = tuple(spans)
     return sum(b - max(a, t - window) for a, b, _ in spans)
@@ -581,6 +607,90 @@ def _fault_fix_alarm(e, s: Situation) -> None:
     e._alert("alarm", f"{LINK_FAULT_PREFIX}a fix at {fix.t:.2f} s puts the wall {fix.x:.2f} m "
                       f"away, inside the standoff + {TOO_NEAR_HYSTERESIS_M:g} m ({limit:g} m), "
                       f"while the link's fault holds neutral thrust ({s.t - a:.1f} s)")
+
+
+#: how a link fault's keep-clear resumes (its reason's end, as ``LINK_FAULT_RESUMES``)
+LINK_FAULT_KEEP_RESUMES = (f"the flight resumes if the link reports armed again within "
+                           f"{LINK_FAULT_RESUME_S:g} s of link faults in any "
+                           f"{LINK_FAULT_WINDOW_S:g} s")
+
+
+def _link_fault_keep_clear_words(e, s: Situation) -> str | None:
+    """Through a link fault, the words of its keep-clear on the sonar when it can keep clear:
+    the link's evidence that the vehicle takes the core's commands (:func:`link_takes_commands`)
+    and a fix accepted within ``lost_wall_timeout_s`` with a wall to hold off (as the
+    navigation FAILSAFE's: ``_sonar_cannot_keep_clear``); else None (neutral thrust)."""
+    if not link_takes_commands(e.link) or e._sonar_cannot_keep_clear(s, link=True) is not None:
+        return None
+    est = s.est
+    return (f"keeping clear of the wall on the sonar while the autopilot's attitude arrives (a "
+            f"fix {s.fix_age:.1f} s old puts it {est.x:.2f} m away): holding off it at "
+            f"{e._hold_off_m(est):.2f} m, neutral thrust if either goes")
+
+
+def link_takes_commands(link) -> bool:
+    """The link's evidence that the vehicle takes the core's commands through its fault
+    (``takes_commands``, core.link: the autopilot's other messages arriving fresh); a link
+    without it has none."""
+    return getattr(link, "takes_commands", False) is True
+
+
+@guard
+def link_fault_keeps_clear(e, s: Situation) -> str | None:
+    """A link fault the vehicle still takes the core's commands through (:func:`note_disarmed`'s
+    finding), with the operator's arm in force: FAILSAFE keeping clear of the wall on the sonar
+    (a current would set a vehicle at neutral thrust onto it), again when it latches beyond
+    ``LINK_FAULT_RESUME_S``; not from another latched FAILSAFE (which stays)."""
+    found = s.found.get("link keep clear")
+    if found is None:
+        return None
+    why, over = found
+    ms = e.mode_state
+    fs = ms.failsafe
+    if fs.latched and not fs.link_fault or ms.mode == FAILSAFE and fs.link_fault and fs.latched == over:
+        return None
+    return why
+
+
+@quiet("link_fault_keeps_clear")
+def link_fault_keeps_clear_calm(e, s: Situation, calm: Calm) -> float | None:
+    """Armed (the calm's key): none."""
+    return math.inf if s.armed else None
+
+
+@action
+def keep_clear_through_link_fault(e, s: Situation) -> None:
+    """FAILSAFE's keep-clear on the sonar (``core.engine.laws``: eqs. 7-8 holding the hold-off
+    distance, no along-wall motion), sent through the link fault (``link_fault``), latched
+    beyond ``LINK_FAULT_RESUME_S``; the integrators kept (no new start)."""
+    ms = e.mode_state
+    ms.failsafe = FailsafeState(latched=s.found["link keep clear"][1], action="zero",
+                                keep_clear=ON_SONAR, link_fault=True)
+    ms.evasion = None
+
+
+@guard
+def link_fault_over(e, s: Situation) -> str | None:
+    """Keeping clear through a link fault not latched, and the link reports armed again: the
+    flight resumes through the ladder's rows below (DISARMED's, the operator's arm and the fix
+    since arming kept: as a neutral fault's resume)."""
+    fs = e.mode_state.failsafe
+    if not s.armed or not fs.link_fault or fs.latched:
+        return None
+    return "link fault over (the link reports armed again): the flight resumes"
+
+
+@quiet("link_fault_over")
+def link_fault_over_calm(e, s: Situation, calm: Calm) -> float | None:
+    """Not keeping clear through a link fault, or latched (the key: the failsafe's sub-state):
+    none."""
+    fs = e.mode_state.failsafe
+    return math.inf if not fs.link_fault or fs.latched else None
+
+
+@action
+def end_link_keep_clear(e, s: Situation) -> None:
+    e.mode_state.failsafe = FailsafeState()
 
 
 def link_fault(link) -> tuple[str, float] | None:

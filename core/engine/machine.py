@@ -50,11 +50,17 @@ class FailsafeState:
         on dead reckoning; "surface" rising meanwhile), the navigation one's "sonar"
         (holding off the wall of the sonar's fixes) or "sonar lost" (zero thrust until the
         sonar has a fresh fix: core.engine.watchdog).
+    link_fault : bool
+        Keeping clear on the sonar ("sonar") through a link fault (core.engine.ladder
+        ``link_fault_keeps_clear``): the autopilot's heartbeat lost, its other messages fresh
+        (the link's ``takes_commands``, core.link), the thrust sent though the link does not
+        report armed; latched once the link faults outlast ``LINK_FAULT_RESUME_S``.
     """
 
     latched: bool = False
     action: str = "zero"
     keep_clear: str | None = None
+    link_fault: bool = False
 
 
 @dataclass(frozen=True, slots=True)
