@@ -22,11 +22,10 @@ import numpy as np
 import pytest
 
 from core.engine.config import LINK_FAULT_PREFIX
-from flights import FlightPairs, fly_scored
-from test_link_fault_window import _gap
+from flights import fly_scored
+from test_link_fault_window import KEEPS, _alerts, _gap, assert_stretched_is_per_tick, flight_pairs
 from test_nav_failsafe import scenario_text
 
-KEEPS = "keeping clear of the wall on the sonar while the autopilot's attitude arrives"
 ATTITUDE_LOST = """
 [[faults]]
 kind = "unplugged"
@@ -42,17 +41,9 @@ FLIGHTS = {
 }
 
 
-def _flight(task: tuple) -> dict:
-    name, how = task
-    text, duration = FLIGHTS[name]
-    r = fly_scored(text, duration, how)
-    r.pop("engine")
-    return r
-
-
 @pytest.fixture(scope="module")
 def flights():
-    return FlightPairs(_flight)
+    return flight_pairs(FLIGHTS)
 
 
 def _keeps_clear_then_latches(r: dict, start: float, thrust_n: float = 1.0) -> None:
@@ -70,8 +61,7 @@ def _keeps_clear_then_latches(r: dict, start: float, thrust_n: float = 1.0) -> N
     assert len(after) == 2, after          # latched: the heartbeat's return resumes nothing
     t, tau = r["t"], r["tau"]
     assert np.abs(tau[t > start + 1.0]).max() > thrust_n    # thrust sent: holding off the wall
-    (tw, warn), = [(tm, txt) for tm, lv, txt in r["alerts"]
-                   if lv == "warning" and txt.startswith(LINK_FAULT_PREFIX)]
+    (tw, warn), = _alerts(r, "warning", LINK_FAULT_PREFIX)
     assert start <= tw < start + 0.1 and KEEPS + ", the operator's arm kept" in warn, warn
 
 
@@ -115,10 +105,4 @@ def test_a_heartbeat_loss_in_calm_water_thrusts_no_more_than_the_keep_clear_need
 
 @pytest.mark.parametrize("name", list(FLIGHTS))
 def test_the_keep_clear_in_compiled_stretches_is_the_per_tick_flight(flights, name):
-    tick, stretched = flights[(name, "tick")], flights[(name, "stretch")]
-    assert stretched["stretched"] > 0
-    assert stretched["modes"] == tick["modes"]
-    assert stretched["alerts"] == tick["alerts"]
-    assert stretched["contacts"] == tick["contacts"]
-    np.testing.assert_array_equal(stretched["x"], tick["x"])
-    np.testing.assert_array_equal(stretched["tau"], tick["tau"])
+    assert_stretched_is_per_tick(flights, name)

@@ -52,17 +52,21 @@ FLIGHTS = {
 }
 
 
-def _flight(task: tuple) -> dict:
-    name, how = task
-    text, duration = FLIGHTS[name]
-    r = fly_scored(text, duration, how)
-    r.pop("engine")
-    return r
+def flight_pairs(flights: dict) -> FlightPairs:
+    """The flights of ``flights`` (name -> (scenario text, duration s)) by (name, path), each
+    flown when a test first asks for it (the engine dropped)."""
+    def fly(task: tuple) -> dict:
+        name, how = task
+        text, duration = flights[name]
+        r = fly_scored(text, duration, how)
+        r.pop("engine")
+        return r
+    return FlightPairs(fly)
 
 
 @pytest.fixture(scope="module")
 def flights():
-    return FlightPairs(_flight)
+    return flight_pairs(FLIGHTS)
 
 
 def _alerts(r: dict, level: str, start: str) -> list:
@@ -114,7 +118,8 @@ def test_a_flapping_heartbeat_ends_the_arm_named_and_keeps_clear(flights):
 
 
 def test_a_heartbeat_gap_keeps_the_integrators_a_later_stuck_surge_is_held_off(flights):
-    """The 4 s gap (neutral thrust) no longer clears the distance integrator: the stuck
+    """The 4 s gap (keeping clear on the sonar since session 18; neutral thrust before) no
+    longer clears the distance integrator: the stuck
     surge at 68 s finds the current it learnt (before: cut "pushed astern ... disarmed" at
     3.05 m, then the current set it onto the wall, clearance 0.005 m)."""
     r = flights[("4 s gap then stuck, 0.1 m/s", "tick")]
@@ -127,6 +132,11 @@ def test_a_heartbeat_gap_keeps_the_integrators_a_later_stuck_surge_is_held_off(f
 
 @pytest.mark.parametrize("name", list(FLIGHTS))
 def test_the_link_faults_in_compiled_stretches_are_the_per_tick_flights(flights, name):
+    assert_stretched_is_per_tick(flights, name)
+
+
+def assert_stretched_is_per_tick(flights: FlightPairs, name: str) -> None:
+    """The flight ``name`` through the compiled stretches is the per-tick one, to the bit."""
     tick, stretched = flights[(name, "tick")], flights[(name, "stretch")]
     assert stretched["stretched"] > 0
     assert stretched["modes"] == tick["modes"]

@@ -9,6 +9,9 @@
   over the real MAVLink with the virtual vehicle's heartbeat withheld (its fault injection).
 * A COMMAND_ACK is taken only from the component commanded, addressed to this GCS or to all
   (real pymavlink over UDP on loopback): a foreign one during arm and disarm is not an answer.
+* The heartbeat withheld over MAVLink, the ATTITUDE still sent (the vehicle hears the core):
+  the engine keeps clear of the wall on the sonar through it (session 18), MANUAL_CONTROL
+  passed, and the flight resumes.
 * The autopilot's flight mode switched mid-flight (the virtual vehicle's fault injection: a
   heartbeat in STABILIZE) is a link fault: neutral MANUAL_CONTROL, a reason naming the mode;
   switched back, the flight resumes.
@@ -289,18 +292,27 @@ def test_a_mode_switched_mid_flight_is_a_link_fault_and_switched_back_the_flight
         assert all(r not in (FOREIGN_ARM_REASON, CORE_ARM_REASON) for _, r, _ in ticks)
 
 
-def test_a_heartbeat_gap_over_mavlink_holds_neutral_and_the_flight_resumes(vehicle_in_a_current):
+def test_a_heartbeat_gap_over_mavlink_keeps_clear_on_the_sonar_and_the_flight_resumes(
+        vehicle_in_a_current):
+    """The virtual vehicle's heartbeat withheld, its ATTITUDE still sent (a one-way loss: it
+    hears the core): the HardwareLink's ``takes_commands``, and the engine keeps clear of the
+    wall on the sonar (FAILSAFE, session 18: before, neutral MANUAL_CONTROL while a 0.1 m/s
+    current set it in), MANUAL_CONTROL passed; the heartbeat back, the flight resumes."""
     from core.drivers.mavlink import NEUTRAL
+    from core.engine import FAILSAFE
     veh, hw, eng, ticks, lock = vehicle_in_a_current
     assert eng.command({"op": "arm"})["ok"]
-    assert wait_for(lambda: eng.armed and np.any(veh.mav.tau()), 5.0)
-    veh.mav.inject_heartbeat_gap(5.0)
+    assert wait_for(lambda: eng.armed and eng.mode == SERVOING and np.any(veh.mav.tau()), 10.0)
+    veh.mav.inject_heartbeat_gap(6.0)
     want = f"{LINK_FAULT_PREFIX}autopilot heartbeat lost"
     assert wait_for(lambda: eng.mode_reason.startswith(want), 5.0), eng.mode_reason
-    assert eng.mode == DISARMED and eng.mode_state.operator_armed and hw.fault is not None
-    assert wait_for(lambda: veh.mav.manual == NEUTRAL, 2.0), veh.mav.manual
+    assert eng.mode == FAILSAFE and eng.mode_state.failsafe.link_fault, eng.mode_reason
+    assert "keeping clear of the wall on the sonar while the autopilot's attitude arrives" \
+        in eng.mode_reason and eng.mode_state.operator_armed and hw.fault is not None
+    assert hw.takes_commands and not hw.armed
+    assert wait_for(lambda: veh.mav.manual != NEUTRAL, 2.0), veh.mav.manual   # thrust passed
     assert veh.mav.armed     # the vehicle never disarmed
-    assert wait_for(lambda: eng.armed and eng.mode in (SEARCHING, SERVOING), 6.0), (eng.mode, eng.mode_reason)
+    assert wait_for(lambda: eng.armed and eng.mode in (SEARCHING, SERVOING), 8.0), (eng.mode, eng.mode_reason)
     with lock:
         reasons = {r for _, r, _ in ticks}
     assert not any(r in (FOREIGN_ARM_REASON, CORE_ARM_REASON) or "must arm again" in r for r in reasons)
