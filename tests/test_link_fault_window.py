@@ -20,6 +20,8 @@ stretches as well as tick by tick, scored on the true state.
 """
 from __future__ import annotations
 
+from functools import partial
+
 import numpy as np
 import pytest
 
@@ -52,16 +54,20 @@ FLIGHTS = {
 }
 
 
+def fly_named(flights: dict, task: tuple) -> dict:
+    """The flight ``task`` = (name, path) of ``flights`` (name -> (scenario text, duration s)),
+    the engine dropped."""
+    name, how = task
+    text, duration = flights[name]
+    r = fly_scored(text, duration, how)
+    r.pop("engine")
+    return r
+
+
 def flight_pairs(flights: dict) -> FlightPairs:
-    """The flights of ``flights`` (name -> (scenario text, duration s)) by (name, path), each
-    flown when a test first asks for it (the engine dropped)."""
-    def fly(task: tuple) -> dict:
-        name, how = task
-        text, duration = flights[name]
-        r = fly_scored(text, duration, how)
-        r.pop("engine")
-        return r
-    return FlightPairs(fly)
+    """The flights of ``flights`` by (name, path), each flown when a test first asks for it
+    (in worker processes: the flight a module-level function's partial, picklable)."""
+    return FlightPairs(partial(fly_named, flights))
 
 
 @pytest.fixture(scope="module")
