@@ -339,9 +339,10 @@ def decode(v: Any) -> Any:
             if not dataclasses.is_dataclass(cls):
                 raise StateError(f"type {x!r}: not a dataclass")
             names = {f.name for f in dataclasses.fields(cls)}
-            if set(v["v"]) != names:
+            added = FIELDS_ADDED_SINCE.get(x, {})
+            if not set(v["v"]) <= names or not names - set(v["v"]) <= set(added):
                 raise StateError(f"type {x!r}: fields {sorted(v['v'])} are not {sorted(names)}")
-            return _bare(cls, {k: decode(e) for k, e in v["v"].items()})
+            return _bare(cls, {**added, **{k: decode(e) for k, e in v["v"].items()}})
         # "$o": a plain object of the core (the tuning journal's segment)
         return _bare(cls, {k: decode(e) for k, e in v["v"].items()})
     except StateError:
@@ -412,6 +413,12 @@ ADDED_SINCE = {"engine": {"_corner_run": None, "_pre_turn": None, "_detector_cha
                "fusion": {"_dvl_against_run": 0.0, "_dvl_against_t": 0.0,
                           "_dvl_against_rate": 0.0, "_dvl_ref_t": 0.0, "_dvl_ref_d": 0.0,
                           **dict.fromkeys(DVL_RETEST_STATE, 0.0)}}
+
+
+#: fields added to the core's dataclasses since version 3's first recordings, by type: what a
+#: recording without one restores (a FAILSAFE of its time never kept clear through a link
+#: fault, session 18)
+FIELDS_ADDED_SINCE = {"core.engine.machine:FailsafeState": {"link_fault": False}}
 
 
 def restore(engine: Any, state: EngineState) -> None:
