@@ -61,7 +61,7 @@ from core.engine.config import (CORNER_ACTIONS, CORNER_ANGLE_DEG, CORNER_DONE_DE
 from core.engine.commands import Commands
 from core.engine.evasion import Evasion
 from core.engine.ident import Ident
-from core.engine.ladder import ModeLadder, contradicts
+from core.engine.ladder import ModeLadder, contradicts, link_takes_commands
 from core.engine.laws import ControlLaws
 from core.engine.lost import LostWall
 from core.engine.machine import FailsafeState, LostState, ModeState
@@ -464,8 +464,7 @@ class Engine(ModeLadder, ControlLaws, Perception, LostWall, Evasion, Ident, Watc
         link says the vehicle takes the core's commands (core.engine.ladder
         ``link_takes_commands``)."""
         ms = self.mode_state
-        return (ms.mode == FAILSAFE and ms.failsafe.link_fault
-                and getattr(self.link, "takes_commands", False) is True)
+        return ms.mode == FAILSAFE and ms.failsafe.link_fault and link_takes_commands(self.link)
 
     def _run_left_look(self, t: float, est: Estimate, tau: np.ndarray) -> np.ndarray:
         """The surge look a quiet tick left to its law (``_look``) when the law did not run
