@@ -1202,9 +1202,12 @@ class WallEstimator:
         """Load the intake's compiled rule that the Python intake calls compiled
         (:func:`intake_dvl`, its physics gate inside) from numba's cache, on a throwaway state:
         a real-time loop must not load it at its first DVL sample (core.clock.warm_engine,
-        tests/test_realtime_warm); and the gate itself, which :meth:`_dvl_refusal` calls."""
+        tests/test_realtime_warm); and the gate itself, which :meth:`_dvl_refusal` calls; the
+        gyro's gate, which the Python intake (:func:`intake_gyro`'s ``py_func`` on the state's
+        memoryview) calls compiled at every gyro sample."""
         intake_dvl(np.zeros(_N_STATE), 0.0, 0.0, 0.0, 0.0, True)
         dvl_plausible(np.zeros(_N_STATE), 0.0, 0.0, 0.0, 0.0)
+        gyro_plausible(memoryview(np.zeros(_N_STATE)), 0.0)
 
     # ---------------------------------------------------------------------- intake
     def on_dvl(self, s: DvlSample) -> bool:
