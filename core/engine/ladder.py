@@ -654,8 +654,12 @@ def link_fault_keeps_clear(e, s: Situation) -> str | None:
 
 @quiet("link_fault_keeps_clear")
 def link_fault_keeps_clear_calm(e, s: Situation, calm: Calm) -> float | None:
-    """Armed (the calm's key): none."""
-    return math.inf if s.armed else None
+    """Armed, the operator's arm not in force (no finding: :func:`note_disarmed`) or another
+    FAILSAFE latched (which stays), each in the calm's key: none."""
+    ms = e.mode_state
+    fs = ms.failsafe
+    held = s.armed or not ms.operator_armed or (fs.latched and not fs.link_fault)
+    return math.inf if held else None
 
 
 @action
