@@ -216,6 +216,17 @@ def test_a_start_state_another_version_wrote_is_said_and_replayed_from_the_confi
             "replayed from its configuration") in format_report(rep)
 
 
+def test_a_start_state_with_session_17s_cut_watch_restores_and_replays_exactly(session):
+    """Session 17-18's recordings saved ``_cut_watch`` (the removed surge cut's watch): read
+    and dropped (core.engine.state.REMOVED_SINCE), the replay still exact."""
+    inp = load_inputs(session.path)
+    parts = dict(inp.state["parts"])
+    assert "_cut_watch" not in parts["engine"]
+    parts["engine"] = {**parts["engine"], "_cut_watch": encode(None)}
+    rep = replay(replace(inp, state={**inp.state, "parts": parts}))
+    assert rep["state_restored"] and rep["exact"], format_report(rep)
+
+
 def test_a_changed_gain_on_top_of_the_restored_state_changes_the_thrust(session):
     rep = replay(load_inputs(session.path), {"kv": 14.0})
     assert rep["state_restored"] and not rep["exact"]

@@ -316,3 +316,45 @@ def test_a_heartbeat_gap_over_mavlink_keeps_clear_on_the_sonar_and_the_flight_re
     with lock:
         reasons = {r for _, r, _ in ticks}
     assert not any(r in (FOREIGN_ARM_REASON, CORE_ARM_REASON) or "must arm again" in r for r in reasons)
+
+
+def test_the_attitude_lost_too_ends_the_keep_clear_with_neutral_thrust_and_its_return_restores_it(
+        vehicle_in_a_current):
+    """The heartbeat withheld (the engine keeping clear on the sonar, MANUAL_CONTROL passed),
+    then the ATTITUDE too: the evidence that the vehicle hears the core is gone
+    (``takes_commands`` False once the ATTITUDE is 1 s stale), so neutral MANUAL_CONTROL and no
+    thrust from the engine, the reason naming the heartbeat; the ATTITUDE back, the keep-clear
+    again; the heartbeat back, the flight resumes. In a 0.1 m/s current into the wall, over real
+    MAVLink (the virtual vehicle's fault injection)."""
+    from core.drivers.mavlink import NEUTRAL
+    from core.engine import FAILSAFE
+    veh, hw, eng, ticks, lock = vehicle_in_a_current
+    with pytest.raises(ValueError, match="no such periodic message ATTITUDES"):
+        veh.mav.inject_gap(1.0, ("ATTITUDES",))       # named, nothing withheld
+    assert not veh.mav.quiet_until
+    assert eng.command({"op": "arm"})["ok"]
+    assert wait_for(lambda: eng.armed and eng.mode == SERVOING and np.any(veh.mav.tau()), 10.0)
+    veh.mav.inject_gap(12.0, ("HEARTBEAT",))
+    keeping = "keeping clear of the wall on the sonar while the autopilot's attitude arrives"
+    assert wait_for(lambda: keeping in eng.mode_reason, 6.0), eng.mode_reason
+    assert wait_for(lambda: veh.mav.manual != NEUTRAL, 2.0), veh.mav.manual
+    veh.mav.inject_gap(3.0, ("ATTITUDE",))
+    assert wait_for(lambda: not hw.takes_commands, 3.0), hw.health()["attitude"]
+    assert wait_for(lambda: veh.mav.manual == NEUTRAL and keeping not in eng.mode_reason, 2.0), \
+        (veh.mav.manual, eng.mode, eng.mode_reason)
+    assert eng.mode_reason.startswith(f"{LINK_FAULT_PREFIX}autopilot heartbeat lost"), eng.mode_reason
+    with lock:
+        n = len(ticks)
+    assert wait_for(lambda: len(ticks) > n + 10, 3.0)
+    with lock:
+        quiet = ticks[n:n + 10]
+    assert all(not tau.any() or m == FAILSAFE and keeping not in r for m, r, tau in quiet), quiet
+    assert veh.mav.manual == NEUTRAL and eng.mode_state.operator_armed and veh.mav.armed
+    # the ATTITUDE back (the heartbeat still lost): the keep-clear again, thrust passed
+    assert wait_for(lambda: hw.takes_commands and keeping in eng.mode_reason, 4.0), eng.mode_reason
+    assert wait_for(lambda: veh.mav.manual != NEUTRAL, 2.0), veh.mav.manual
+    assert wait_for(lambda: eng.armed and eng.mode in (SEARCHING, SERVOING), 12.0), (eng.mode, eng.mode_reason)
+    with lock:
+        reasons = {r for _, r, _ in ticks}
+    assert not any(r in (FOREIGN_ARM_REASON, CORE_ARM_REASON) or "must arm again" in r for r in reasons)
+

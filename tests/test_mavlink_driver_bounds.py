@@ -18,7 +18,7 @@ import pytest
 
 from core.drivers.mavlink import (DEPTH_BOUNDS_M, MavlinkAutopilot, OpenError, mavlink,
                                   mavlink2_connection)
-from core.messages import AttitudeSample, DepthSample
+from core.messages import AttitudeSample, AutopilotState, AutopilotText, DepthSample
 
 from helpers import free_udp_port, wait_for
 
@@ -59,8 +59,8 @@ def test_impossible_attitudes_are_refused_with_the_reason_and_good_ones_pass(hos
     for roll, pitch, yaw in bad:
         veh.mav.attitude_send(0, roll, pitch, yaw, 0.0, 0.0, 0.0)
     # the extremes ArduPilot does send: +-pi roll and yaw (a float32 pi), +-pi/2 pitch
-    veh.mav.attitude_send(0, math.pi, -math.pi / 2, -math.pi, 0.0, 0.0, 0.0)
-    veh.mav.attitude_send(0, 0.1, 0.2, 0.3, 0.0, 0.0, 0.0)
+    veh.mav.attitude_send(100, math.pi, -math.pi / 2, -math.pi, 0.0, 0.0, 0.0)
+    veh.mav.attitude_send(200, 0.1, 0.2, 0.3, 0.0, 0.0, 0.0)
     got = drained(ap, AttitudeSample, 2)
     assert len(got) == 2 and all(math.isfinite(v) for s in got for v in (s.phi, s.theta, s.psi))
     assert got[1].phi == pytest.approx(0.1) and got[1].psi == pytest.approx(0.3)
@@ -80,12 +80,85 @@ def test_a_frame_cut_at_its_datagrams_end_is_refused_and_the_next_attitude_taken
     cut[1] = 250
     errors = ap.health()["thrusters"].decode_errors
     veh.write(bytes(cut[:15]))
-    veh.mav.attitude_send(0, 0.1, 0.2, 0.3, 0.0, 0.0, 0.0)
+    veh.mav.attitude_send(100, 0.1, 0.2, 0.3, 0.0, 0.0, 0.0)
     got = drained(ap, AttitudeSample, 1)
     assert len(got) == 1 and got[0].phi == pytest.approx(0.1) and got[0].psi == pytest.approx(0.3)
     h = ap.health()["thrusters"]
     assert h.decode_errors == errors + 1
     assert "cut at its datagram's end (15 of 15 bytes)" in ap.hb.detail   # the reason counted
+
+
+@pytest.fixture
+def armed_vehicle():
+    """The driver on a clock the test sets, its vehicle (sysid 1, compid 1) armed in MANUAL, and
+    another component of the same system (compid 2: a camera, a companion computer)."""
+    now = [100.0]
+    port = free_udp_port()
+    ap = MavlinkAutopilot(f"udpin:127.0.0.1:{port}", clock=lambda: now[0])
+    veh = mavlink2_connection(f"udpout:127.0.0.1:{port}", source_system=1, source_component=1)
+    other = mavlink2_connection(f"udpout:127.0.0.1:{port}", source_system=1, source_component=2)
+    veh.mav.heartbeat_send(mavlink.MAV_TYPE_SUBMARINE, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                           mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+                           | mavlink.MAV_MODE_FLAG_SAFETY_ARMED, mavlink.SUB_MODE_MANUAL,
+                           mavlink.MAV_STATE_ACTIVE)
+    assert wait_for(lambda: ap.vehicle_armed, 3.0)
+    yield ap, veh, other, now
+    ap.close()
+    veh.close()
+    other.close()
+
+
+def test_the_autopilots_state_from_another_component_is_ignored_and_no_evidence_it_hears_the_core(
+        armed_vehicle):
+    """Review 19, finding 4: an ATTITUDE from compid 2 kept the evidence that the vehicle takes
+    the core's commands (core.hwlink ``takes_commands``: the heartbeat lost, the ATTITUDE fresh)
+    after the autopilot itself fell silent. The autopilot's own state is taken only from its
+    component; the pilot input through a heartbeat loss is neutral on another's attitude and
+    passed on the autopilot's own."""
+    from core.drivers.mavlink import NEUTRAL
+    ap, veh, other, now = armed_vehicle
+    veh.mav.attitude_send(1000, 0.0, 0.0, 0.1, 0.0, 0.0, 0.0)
+    assert wait_for(lambda: ap.att.count == 1, 3.0)
+    now[0] += 4.0                       # the heartbeat 4 s old: lost (3 s)
+    other.mav.attitude_send(5000, 0.3, 0.0, 0.2, 0.0, 0.0, 0.0)
+    other.mav.scaled_pressure2_send(5000, P_ATM_HPA + 98.1, 0.0, 1500)
+    other.mav.heartbeat_send(mavlink.MAV_TYPE_CAMERA, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
+                             mavlink.MAV_STATE_ACTIVE)
+    other.mav.param_value_send(b"JS_GAIN_DEFAULT", 0.5, mavlink.MAV_PARAM_TYPE_REAL32, 12, 0)
+    assert wait_for(lambda: ap.ignored.get("component", 0) == 4, 3.0), ap.ignored
+    assert ap.att.count == 1 and ap.att.age(now[0]) > ap.att.stale_s
+    assert ap.press.count == 0 and "JS_GAIN_DEFAULT" not in ap.params
+    assert not [s for s in ap.drain() if isinstance(s, (AttitudeSample, DepthSample))][1:]
+    assert ("ignored: 4 of the autopilot's state from other components (last: compid 2 "
+            "PARAM_VALUE)") in ap.link_text()
+    ap.send_tau([10.0, 0.0, 0.0, 0.0])
+    assert ap.last_manual == NEUTRAL    # no evidence the vehicle hears the core
+    veh.mav.attitude_send(5000, 0.0, 0.0, 0.1, 0.0, 0.0, 0.0)   # the autopilot's own
+    assert wait_for(lambda: ap.att.count == 2, 3.0)
+    ap.send_tau([10.0, 0.0, 0.0, 0.0])
+    assert ap.last_manual != NEUTRAL and ap.vehicle_armed
+
+
+def test_a_repeated_attitude_is_no_news_and_its_boot_time_going_back_is_a_reboot_disarmed(
+        armed_vehicle):
+    """An ATTITUDE with the last one's ``time_boot_ms`` (two routes, a router repeating) is
+    ignored and counted, not a fresh attitude; one a little back (reordered) is taken; more
+    than a second back, the autopilot has rebooted: disarmed whatever its last heartbeat said,
+    the core's arm over, an alarm naming it."""
+    ap, veh, other, now = armed_vehicle
+    ap.drain()
+    veh.mav.attitude_send(5000, 0.0, 0.0, 0.1, 0.0, 0.0, 0.0)
+    veh.mav.attitude_send(5000, 0.0, 0.0, 0.1, 0.0, 0.0, 0.0)
+    veh.mav.attitude_send(4900, 0.0, 0.0, 0.1, 0.0, 0.0, 0.0)
+    assert wait_for(lambda: ap.att.count == 2 and ap.ignored.get("repeated") == 1, 3.0), ap.ignored
+    assert ap.vehicle_armed and "1 ATTITUDEs repeating the last one's boot time" in ap.link_text()
+    veh.mav.attitude_send(200, 0.0, 0.0, 0.1, 0.0, 0.0, 0.0)
+    assert wait_for(lambda: ap.att.count == 3, 3.0)
+    assert not ap.vehicle_armed and not ap.armed_by_core
+    got = ap.drain()
+    assert [s.armed for s in got if isinstance(s, AutopilotState)] == [False]
+    assert [s.text for s in got if isinstance(s, AutopilotText)] == [
+        "autopilot rebooted (its ATTITUDE's boot time went back from 5.0 s to 0.2 s): disarmed"]
 
 
 def test_absurd_scaled_pressure2_is_refused_and_scaled_pressure_is_not_read(hostile):

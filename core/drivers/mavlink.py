@@ -142,7 +142,20 @@ LINK_DEVICE = "autopilot link"
 UDP_PEER_TIMEOUT_S = 10.0
 #: The kinds of traffic the driver ignores without counting it an error (module docstring),
 #: as its health's detail names them.
-IGNORED_KINDS = {"foreign": "from other systems", "unknown": "of message ids not in the dialect"}
+IGNORED_KINDS = {"foreign": "from other systems", "unknown": "of message ids not in the dialect",
+                 "component": "of the autopilot's state from other components",
+                 "repeated": "ATTITUDEs repeating the last one's boot time"}
+
+#: the autopilot's own state: taken only from its component (``target_component``); the same
+#: messages from another component of the vehicle's system (a camera, a companion computer, a
+#: router's own) are no evidence of the autopilot's arm, attitude or depth, and never the
+#: evidence that it takes the core's commands (core.hwlink ``takes_commands``)
+AUTOPILOT_OWN = frozenset({"HEARTBEAT", "ATTITUDE", "SCALED_PRESSURE2", "PARAM_VALUE"})
+
+#: an ATTITUDE whose ``time_boot_ms`` is this much, ms, before the last one's: the autopilot
+#: has rebooted (a disarmed vehicle: its heartbeat may be the part of the link lost), not a
+#: datagram reordered on the way (UDP keeps no order, but not by a second)
+REBOOT_BACKSTEP_MS = 1000
 
 #: ArduSub flight modes, custom_mode -> name, from the dialect's SUB_MODE enum
 #: (``SUB_MODE_MANUAL`` = 19 -> "MANUAL").
@@ -502,6 +515,8 @@ class MavlinkAutopilot:
         self.heartbeats_sent = 0
         self._armed = False
         self._armed_by_core = False
+        #: the last ATTITUDE's time_boot_ms, ms (:meth:`_attitude_boot_time`; None before one)
+        self._att_boot_ms: int | None = None
         self.mode = ""
         self._mode_t = clock()
         self.params: dict[str, float] = {}
@@ -968,9 +983,12 @@ class MavlinkAutopilot:
             # not even its header read (its sysid is none)
             self._ignore("unknown", f"message id {mtype.removeprefix('UNKNOWN_')}")
             return
-        src = msg.get_srcSystem()
+        src, comp = msg.get_srcSystem(), msg.get_srcComponent()
         if src != self.target_system:
-            self._ignore("foreign", f"sysid {src} compid {msg.get_srcComponent()} {mtype}")
+            self._ignore("foreign", f"sysid {src} compid {comp} {mtype}")
+            return
+        if mtype in AUTOPILOT_OWN and comp != self.target_component:
+            self._ignore("component", f"compid {comp} {mtype}")
             return
         try:
             self._take(msg, mtype, t)
@@ -1021,7 +1039,7 @@ class MavlinkAutopilot:
     def _take(self, msg, mtype: str, t: float) -> None:
         """One message from the vehicle, bounded by physics before it is used (module docstring)."""
         if mtype == "HEARTBEAT":
-            if msg.get_srcComponent() != self.target_component or msg.type == mavlink.MAV_TYPE_GCS:
+            if msg.type == mavlink.MAV_TYPE_GCS:
                 return
             armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
             mode = ARDUSUB_MODES.get(msg.custom_mode, str(msg.custom_mode))
@@ -1038,6 +1056,8 @@ class MavlinkAutopilot:
             why = attitude_refusal(msg.roll, msg.pitch, msg.yaw)
             if why:
                 self.att.add_errors(1, why)
+                return
+            if not self._attitude_boot_time(int(msg.time_boot_ms), t):
                 return
             with self._state_lock:
                 self._samples.append(AttitudeSample(t=t - self.latency_s, phi=msg.roll, theta=msg.pitch,
@@ -1101,6 +1121,29 @@ class MavlinkAutopilot:
         return (msg.get_srcComponent() == self.target_component
                 and int(getattr(msg, "target_system", 0) or 0) in (self.sysid, 0)
                 and int(getattr(msg, "target_component", 0) or 0) in (self.compid, 0))
+
+    def _attitude_boot_time(self, ms: int, t: float) -> bool:
+        """An ATTITUDE's ``time_boot_ms`` against the last one taken: the same again is a copy
+        (two routes, a router repeating: ignored and counted, it is no news of the vehicle);
+        more than :data:`REBOOT_BACKSTEP_MS` back, the autopilot has rebooted: it is disarmed
+        whatever its last heartbeat said (the core's arm over; an alarm says why), and the
+        attitude is taken. Returns whether to take it."""
+        with self._state_lock:
+            last = self._att_boot_ms
+            repeated = ms == last
+            rebooted = last is not None and last - ms > REBOOT_BACKSTEP_MS
+            if last is None or ms > last or rebooted:   # (a little back: reordered, keep the newest)
+                self._att_boot_ms = ms
+            if rebooted and self._armed:
+                self._armed = self._armed_by_core = False
+                self._samples.append(AutopilotState(t=t, armed=False, mode=self.mode))
+                self._samples.append(AutopilotText(
+                    t=t, level="alarm",
+                    text=f"autopilot rebooted (its ATTITUDE's boot time went back from "
+                         f"{last / 1000:.1f} s to {ms / 1000:.1f} s): disarmed"))
+        if repeated:
+            self._ignore("repeated", f"time_boot_ms {ms}")
+        return not repeated
 
     def _take_yaw_rate(self, yawspeed: float, t: float) -> None:
         """ATTITUDE's yawspeed (rad/s) as a :class:`GyroSample`, bounded by the autopilot's gyro

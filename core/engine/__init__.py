@@ -217,10 +217,6 @@ class Engine(ModeLadder, ControlLaws, Perception, LostWall, Evasion, Ident, Watc
         self._end_hold: tuple | None = None
         self.mode_state.lost = LostState()
         self.mode_state.failsafe = FailsafeState()
-        #: session 17's watch after a surge FAILSAFE's cut: always None since a surge fault
-        #: never disarms (core.engine.evasion's note); kept in the state (core.engine.state)
-        #: so that states saved before restore as they were
-        self._cut_watch: float | None = None
 
     def _alert(self, level: str, text: str) -> None:
         self.alerts.append({"t": self.t, "level": level, "text": text})

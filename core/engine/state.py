@@ -68,9 +68,8 @@ ENGINE_STATE = (
     "frame_id", "fixes_accepted", "fixes_rejected", "sonar_beams", "alerts", "_defaults",
     # the detector's last settings change (LOST WALL's reason names one made since the last fix)
     "_detector_change",
-    # after a surge FAILSAFE's cut, the distance whose closing alarms (core.engine.evasion);
     # the link faults' spans of the last LINK_FAULT_WINDOW_S (core.engine.ladder)
-    "_cut_watch", "_link_faults",
+    "_link_faults",
 )
 
 #: the engine's parts with state of their own (``state()`` / ``restore()``), by attribute path
@@ -411,7 +410,7 @@ def snapshot(engine: Any) -> EngineState:
 #: state added since version 3's first recordings, by part: what a recording without it
 #: restores (a state of its time: a false corner's confirmation and revert, session 15)
 ADDED_SINCE = {"engine": {"_corner_run": None, "_pre_turn": None, "_detector_change": None,
-                          "_end_hold": None, "_cut_watch": None, "_link_faults": (),
+                          "_end_hold": None, "_link_faults": (),
                           "beams_refused": 0, "_last_beam_t": -math.inf,
                           "_beam_alert_t": -math.inf},
                "follower": {"integral_from": math.nan, "_steady": 0.0},
@@ -420,6 +419,12 @@ ADDED_SINCE = {"engine": {"_corner_run": None, "_pre_turn": None, "_detector_cha
                           "_dvl_against_rate": 0.0, "_dvl_ref_t": 0.0, "_dvl_ref_d": 0.0,
                           **dict.fromkeys(DVL_RETEST_STATE, 0.0),
                           **dict.fromkeys(GYRO_VERDICT_STATE, 0.0)}}
+
+
+#: state removed since version 3's first recordings, by part: read from such a recording and
+#: dropped (``_cut_watch``: the distance a surge FAILSAFE's cut watched closing; session 18
+#: removed the cut, a surge fault never disarms)
+REMOVED_SINCE = {"engine": ("_cut_watch",)}
 
 
 #: fields added to the core's dataclasses since version 3's first recordings, by type: what a
@@ -431,7 +436,8 @@ FIELDS_ADDED_SINCE = {"core.engine.machine:FailsafeState": {"link_fault": False}
 def restore(engine: Any, state: EngineState) -> None:
     """Put ``state`` into ``engine`` (built from the same configuration, not yet ticked).
     Every part is decoded and checked before anything is set: on a StateError nothing
-    changed. A part without an attribute of :data:`ADDED_SINCE` takes its value there."""
+    changed. A part without an attribute of :data:`ADDED_SINCE` takes its value there; one of
+    :data:`REMOVED_SINCE` is dropped."""
     decoded = {}
     for path in ("engine",) + COMPONENTS:
         want = set(ENGINE_STATE) if path == "engine" else set(component(engine, path).state())
@@ -440,6 +446,8 @@ def restore(engine: Any, state: EngineState) -> None:
             raise StateError(f"state part {path}: expected an object")
         for k, v in ADDED_SINCE.get(path, {}).items():
             values.setdefault(k, v)
+        for k in REMOVED_SINCE.get(path, ()):
+            values.pop(k, None)
         if set(values) != want:
             missing, extra = sorted(want - set(values)), sorted(set(values) - want)
             raise StateError(f"state part {path}: " + "; ".join(

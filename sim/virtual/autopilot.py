@@ -234,8 +234,8 @@ class MavlinkVehicle:
         self._fs_pilot = False
         self._fs_gcs = False
         self.custom_mode = initial_mode
-        #: no HEARTBEAT is sent before this time (:meth:`inject_heartbeat_gap`)
-        self.heartbeat_quiet_until = -math.inf
+        #: no message of this name (upper case) is sent before its time (:meth:`inject_gap`)
+        self.quiet_until: dict[str, float] = {}
         self.events: deque[tuple[float, str]] = deque(maxlen=1000)
         self.forwarded = 0
         #: failures in the MAVLink thread (each logged, alerted, and gone past), and frames
@@ -324,9 +324,19 @@ class MavlinkVehicle:
         """Fault injection: no HEARTBEAT on any endpoint for ``seconds`` from now (on its
         clock); the vehicle's state (armed, its mode) and its other messages go on, as when a
         router or a radio drops them."""
+        self.inject_gap(seconds, ("HEARTBEAT",))
+
+    def inject_gap(self, seconds: float, messages: tuple[str, ...]) -> None:
+        """Fault injection: none of ``messages`` (names, upper case: ``("HEARTBEAT",
+        "ATTITUDE")``) on any endpoint for ``seconds`` from now (on its clock); the vehicle's
+        state and its other messages go on. Raises ValueError for a name it never sends."""
+        unknown = sorted(set(messages) - set(DEFAULT_RATES_HZ))
+        if unknown or not messages:
+            raise ValueError(f"inject_gap: no such periodic message {', '.join(unknown) or '(none named)'}")
         now = self.clock()
-        self.heartbeat_quiet_until = now + float(seconds)
-        self._event(now, f"fault injected: no heartbeat for {seconds:g} s")
+        for name in messages:
+            self.quiet_until[name] = now + float(seconds)
+        self._event(now, f"fault injected: no {', '.join(messages)} for {seconds:g} s")
 
     # ------------------------------------------------------------------ messages out
     def _ms(self) -> int:
@@ -345,9 +355,9 @@ class MavlinkVehicle:
         # (a NaN depth in an integer field) fails that message alone, never the heartbeat
         if name in ("VFR_HUD", "GLOBAL_POSITION_INT"):
             heading = math.degrees(st["psi"]) % 360.0
+        if now < self.quiet_until.get(name, -math.inf):   # inject_gap: none sent
+            return True
         if name == "HEARTBEAT":
-            if now < self.heartbeat_quiet_until:  # inject_heartbeat_gap: none sent
-                return True
             status = (mavlink.MAV_STATE_CRITICAL if (self._fs_gcs or self._fs_pilot) and self.armed
                       else mavlink.MAV_STATE_ACTIVE if self.armed else mavlink.MAV_STATE_STANDBY)
             m.heartbeat_send(mavlink.MAV_TYPE_SUBMARINE, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
