@@ -217,6 +217,25 @@ def test_revert_and_save_defaults(tmp_path):
     assert not bad["ok"] and "cannot write" in bad["error"]
 
 
+def test_revert_to_an_x_d_beyond_the_sonars_reach_now_is_refused_and_nothing_changes(tmp_path):
+    """Review 19: ``revert`` restored x_d and the detector without the checks ``set`` makes.
+    Defaults saved at x_d 7 m with the 8 m sonar; the sonar's range then 5 m (the head set
+    shorter at a reconnect): reverting to 7 m would back the vehicle out of the fan."""
+    from dataclasses import replace
+    sim, link, eng = make()
+    assert eng.command({"op": "set", "values": {"x_d": 7.0, "kx": 0.9}})["ok"]
+    assert eng.command({"op": "save_defaults", "path": str(tmp_path / "d.toml")})["ok"]
+    assert eng.command({"op": "set", "values": {"x_d": 3.0, "kx": 0.5}})["ok"]
+    eng.config = replace(eng.config, sonar_range_m=5.0)
+    ack = eng.command({"op": "revert"})
+    assert not ack["ok"] and ack["error"].startswith("revert refused, nothing changed: x_d: 7 m"), ack
+    assert "5 m" in ack["error"], ack["error"]
+    assert eng.follower.setpoint.x_d == 3.0 and eng.follower.gains.kx == 0.5
+    eng.config = replace(eng.config, sonar_range_m=8.0)
+    assert eng.command({"op": "revert"})["ok"]
+    assert eng.follower.setpoint.x_d == 7.0 and eng.follower.gains.kx == 0.9
+
+
 def test_telemetry_is_strict_json_with_the_console_schema():
     sim, link, eng = make()
     eng.command({"op": "arm"})

@@ -162,8 +162,17 @@ class Commands:
         return {"ok": True, "op": "stop", "applied": {"armed": self.armed, "mode": self.mode}}
 
     def _cmd_revert(self, cmd: dict) -> dict:
-        """``revert``: setpoint, gains and detector back to the defaults."""
+        """``revert``: setpoint, gains and detector back to the defaults, judged as a ``set``
+        of them is (:meth:`_check_settings`: x_d within the sonar's reach now, a detector
+        that keeps the wall's fix): refused with nothing changed otherwise."""
         sp, g, det = self._defaults
+        cur = self.detector.config
+        det_changes = {k: v for k, v in det.as_dict().items() if v != getattr(cur, k)}
+        try:
+            self._check_settings(sp, det if det_changes else None, det_changes,
+                                 sp.x_d != self.follower.setpoint.x_d)
+        except ValueError as exc:
+            return {"ok": False, "op": "revert", "error": f"revert refused, nothing changed: {exc}"}
         self.follower.setpoint, self.follower.gains = sp, g
         if det != self.detector.config:
             self._detector_change = (self.t, "the detector's defaults restored (revert)")
@@ -218,16 +227,7 @@ class Commands:
                 raise ValueError(f"{key}: unknown key; known: {known}")
         g = g.replace(**gain_changes) if gain_changes else g
         det = self.detector.config.replace(**det_changes) if det_changes else None
-        check_standoff(sp.x_d, self.config.min_standoff_m)
-        if "x_d" in values:   # (an x_d in force is not judged again by a change of another key)
-            check_reach(sp.x_d, *self.sonar_range(det if det is not None else self.detector.config))
-        if det is not None and det.min_range_m > self.config.min_standoff_m:
-            raise ParameterError(f"min_range_m: {det.min_range_m:g} m is beyond the minimum "
-                                 f"standoff {self.config.min_standoff_m:g} m")
-        if det is not None and det != self.detector.config:
-            blinds = self._detector_blinds(det, det_changes)
-            if blinds:
-                raise ParameterError(blinds)
+        self._check_settings(sp, det, det_changes, "x_d" in values)
         # all validated: apply
         self.follower.setpoint, self.follower.gains = sp, g
         if det is not None:
@@ -278,6 +278,24 @@ class Commands:
         if self.control_laws[ms.mode] == "_law_zero":
             return False
         return ms.mode != FAILSAFE or ms.failsafe.keep_clear is not None
+
+    def _check_settings(self, sp, det, det_changes: dict, x_d_changed: bool) -> None:
+        """The operator's settings about to be in force judged against the evidence, before
+        anything is applied (``set``, ``revert``): x_d beyond the minimum standoff, and within
+        the sonar's reach when it changes (an x_d in force is not judged again by a change of
+        another key); the detector's ``det`` (None: unchanged; ``det_changes`` its keys
+        changed) with its minimum range inside the standoff and keeping the wall's fix
+        (:meth:`_detector_blinds`). Raises ValueError (ParameterError) naming the first."""
+        check_standoff(sp.x_d, self.config.min_standoff_m)
+        if x_d_changed:
+            check_reach(sp.x_d, *self.sonar_range(det if det is not None else self.detector.config))
+        if det is not None and det.min_range_m > self.config.min_standoff_m:
+            raise ParameterError(f"min_range_m: {det.min_range_m:g} m is beyond the minimum "
+                                 f"standoff {self.config.min_standoff_m:g} m")
+        if det is not None and det != self.detector.config:
+            blinds = self._detector_blinds(det, det_changes)
+            if blinds:
+                raise ParameterError(blinds)
 
     def _detector_blinds(self, det, det_changes: dict) -> str | None:
         """While the mode steers on the sonar's fixes (:meth:`_steers_on_fixes`): the new
