@@ -315,7 +315,8 @@ def test_a_heartbeat_gap_over_mavlink_keeps_clear_on_the_sonar_and_the_flight_re
     assert wait_for(lambda: eng.armed and eng.mode in (SEARCHING, SERVOING), 8.0), (eng.mode, eng.mode_reason)
     with lock:
         reasons = {r for _, r, _ in ticks}
-    assert not any(r in (FOREIGN_ARM_REASON, CORE_ARM_REASON) or "must arm again" in r for r in reasons)
+    ended = [r for r in reasons if r in (FOREIGN_ARM_REASON, CORE_ARM_REASON) or "must arm again" in r]
+    assert not ended, (ended, veh.mav.events)
 
 
 def test_the_attitude_lost_too_ends_the_keep_clear_with_neutral_thrust_and_its_return_restores_it(
@@ -356,5 +357,6 @@ def test_the_attitude_lost_too_ends_the_keep_clear_with_neutral_thrust_and_its_r
     assert wait_for(lambda: eng.armed and eng.mode in (SEARCHING, SERVOING), 12.0), (eng.mode, eng.mode_reason)
     with lock:
         reasons = {r for _, r, _ in ticks}
-    assert not any(r in (FOREIGN_ARM_REASON, CORE_ARM_REASON) or "must arm again" in r for r in reasons)
+    ended = [r for r in reasons if r in (FOREIGN_ARM_REASON, CORE_ARM_REASON) or "must arm again" in r]
+    assert not ended, (ended, veh.mav.events)
 

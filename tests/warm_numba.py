@@ -6,7 +6,9 @@ Tests that run against a wall clock (a virtual vehicle whose pilot-input timeout
 console waiting for telemetry) then fail for a reason that is not theirs, and with pytest-xdist
 two workers would compile the same kernels at once. One short lockstep run of paper-waves
 (waves, the 6-DOF RK4, the sonar renderer, detection, fusion, control) compiles them all once,
-here, in one process (and a second at fix fidelity, for the fix-level sonar's kernels); afterwards every process loads them from the cache. The compiled laws
+here (and a second at fix fidelity, for the fix-level sonar's kernels), the two halves in two
+processes at once on the 2-core machine (:data:`PARTS`; ``--serial``: one after the other in
+this one); afterwards every process loads them from the cache. The compiled laws
 (core.control, core.fossen, core.actuator_monitor) are called here too with the argument
 types the tests and the simulator's readable helpers give them (a writable M, tuples).
 """
@@ -121,13 +123,21 @@ def warm_fix_capture(sim) -> None:
     _beam_products_nb(np.ones((2, 2)), np.ones((1, 2)))
 
 
-def main() -> None:
-    t0 = time.perf_counter()
+def warm_image() -> None:
+    """The image path: paper-waves rendered and detected, as a real-time loop warms it; the
+    compiled laws with their other argument types; the engine's stretch and the replay's."""
     sim, link, cfg = build(load_scenario("paper-waves"), 1)
     eng = Engine(link, cfg)
     warm_engine(eng)   # the kernels with the types a real-time loop's warm-up calls them with
     eng.command({"op": "arm"})
     run_lockstep(eng, link, 1.5)   # 3 sonar frames at 2 Hz: rendered and detected
+    warm_laws()
+    warm_stretch()
+    warm_replay()
+
+
+def warm_fix() -> None:
+    """The fix-level path and the simulator's stretch kernels."""
     sim, link, cfg = build(load_scenario("tank-circuit"), 1, fidelity="fix")
     eng = Engine(link, cfg)
     eng.command({"op": "arm"})
@@ -137,11 +147,44 @@ def main() -> None:
     sim.set_tau(np.zeros(4))
     sim.tau_command                # the command's clip called on its own (Simulator._settle)
     warm_stretch_sim(link)
-    warm_laws()
-    warm_stretch()
-    warm_replay()
-    print(f"warm_numba: kernels compiled or loaded from the cache in {time.perf_counter() - t0:.1f} s")
+
+
+#: the two halves, each in a process of its own on the 2-core machine (forked once the tree's
+#: jitcache guard has run in the parent), about even: compiled from cold under load 11, CPU
+#: s: the image run 27, the laws, the engine's stretch and the replay's 23; the fix-level run
+#: 23, the simulator's stretch 14 (one process: 88 s of wall in CI). What they share is
+#: compiled by the first to reach it and loaded by the other if it comes later, else compiled
+#: twice (numba's cache writes are atomic: a file is replaced whole)
+PARTS = (warm_image, warm_fix)
+
+
+def _timed(part) -> None:
+    c0 = time.process_time()
+    part()
+    print(f"warm_numba: {part.__name__} {time.process_time() - c0:.1f} s of CPU")
+
+
+def main(argv: list[str]) -> None:
+    t0 = time.perf_counter()
+    serial = "--serial" in argv
+    if serial:
+        for part in PARTS:
+            part()
+    else:
+        import multiprocessing as mp
+        procs = [mp.get_context("fork").Process(target=_timed, args=(part,), name=part.__name__)
+                 for part in PARTS]
+        for p in procs:
+            p.start()
+        for p in procs:
+            p.join()
+        failed = [p.name for p in procs if p.exitcode != 0]
+        if failed:
+            raise SystemExit(f"warm_numba: {', '.join(failed)} failed (its traceback above)")
+    print(f"warm_numba: kernels compiled or loaded from the cache in {time.perf_counter() - t0:.1f} s"
+          f"{' (one process)' if serial else ''}")
 
 
 if __name__ == "__main__":
-    main()
+    import sys
+    main(sys.argv[1:])
