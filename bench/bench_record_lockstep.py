@@ -53,6 +53,7 @@ order swapped every round), and this tree's paired process wall over DIR's in th
 from __future__ import annotations
 
 import argparse
+import ast
 import atexit
 import json
 import os
@@ -262,11 +263,14 @@ class Hook(importlib.abc.MetaPathFinder):
             exec_module(module)
             loop = module.run_lockstep
             def timed(*a, **kw):
+                import resource
+                ru, cpu = resource.getrusage(resource.RUSAGE_THREAD), time.thread_time()
                 try:
                     return loop(*a, **kw)
                 finally:
+                    end, ru2 = time.monotonic(), resource.getrusage(resource.RUSAGE_THREAD)
                     with open(os.environ["BENCH_LOOP_END"], "w") as fh:
-                        fh.write(repr(time.monotonic()))
+                        fh.write(repr((end, time.thread_time() - cpu, ru2.ru_minflt - ru.ru_minflt)))
             module.run_lockstep = timed
         spec.loader.exec_module = run
         return spec
@@ -301,8 +305,8 @@ def process_run(root: str, seed: int, duration: float, record: bool, tmp: str, s
     with open(js, encoding="utf-8") as fh:
         rtf = json.load(fh)["realtime_factor"]
     with open(mark, encoding="utf-8") as fh:
-        end = float(fh.read())
-    return t1 - t0, rtf, t1 - end, os.path.getsize(mc) if record else 0
+        end, cpu, faults = ast.literal_eval(fh.read())
+    return t1 - t0, rtf, t1 - end, os.path.getsize(mc) if record else 0, cpu, faults
 
 
 def process_runs(args: argparse.Namespace) -> int:
@@ -322,13 +326,14 @@ def process_runs(args: argparse.Namespace) -> int:
     for r in range(args.repeats):
         for tree in (list(trees) if r % 2 == 0 else list(trees)[::-1]):
             for mode in (modes if r % 2 == 0 else modes[::-1]):
-                wall, rtf, tail, b = process_run(trees[tree], args.seed, args.duration, mode != "off", tmp,
-                                                 spawn=mode == "spawn")
+                wall, rtf, tail, b, cpu, faults = process_run(trees[tree], args.seed, args.duration,
+                                                              mode != "off", tmp, spawn=mode == "spawn")
                 size = b or size
-                res[tree][mode].append((wall, rtf, tail))
+                res[tree][mode].append((wall, rtf, tail, cpu, faults))
                 print(f"repeat {r} {tree if len(trees) > 1 else ''} {mode:>3}: process wall {wall:.3f} s, "
-                      f"the loop {rtf:.0f}x real time ({args.duration / rtf:.3f} s), loop's end to exit "
-                      f"{tail * 1e3:.0f} ms; load {os.getloadavg()[0]:.2f}", flush=True)
+                      f"the loop {rtf:.0f}x real time ({args.duration / rtf:.3f} s; its thread's CPU "
+                      f"{cpu:.3f} s, {faults} minor faults), loop's end to exit {tail * 1e3:.0f} ms; "
+                      f"load {os.getloadavg()[0]:.2f}", flush=True)
         loads.append(os.getloadavg()[0])
     print(f"sonarservo run paper-calm --seed {args.seed} --duration {args.duration:g} [--record], "
           f"{args.repeats} pairs of fresh processes{' a tree' if len(trees) > 1 else ''}; load average "
@@ -337,14 +342,16 @@ def process_runs(args: argparse.Namespace) -> int:
     for tree, path in trees.items():
         if len(trees) > 1:
             print(f"{tree} ({path}):")
-        rows = {m: [(w, rtf, args.duration / rtf, tail) for w, rtf, tail in runs] for m, runs in res[tree].items()}
+        rows = {m: [(w, rtf, args.duration / rtf, tail, cpu, flt) for w, rtf, tail, cpu, flt in runs]
+                for m, runs in res[tree].items()}
         for mode in modes[1:]:
             if len(modes) > 2:
                 print(f" recorded, the child {'started' if mode == 'spawn' else 'as the tree has it'}:")
             for k, what, fmt in ((0, "process wall", "{:.3f} s"), (1, "loop realtime_factor", "{:.0f}x"),
-                                 (2, "loop's wall", "{:.3f} s"), (3, "loop's end to exit", "{:.3f} s")):
+                                 (2, "loop's wall", "{:.3f} s"), (3, "loop's end to exit", "{:.3f} s"),
+                                 (4, "loop thread's CPU", "{:.3f} s"), (5, "loop's minor faults", "{:.0f}")):
                 off, on = med(x[k] for x in rows["off"]), med(x[k] for x in rows[mode])
-                paired = [b[k] / a[k] for a, b in zip(rows["off"], rows[mode])]
+                paired = [b[k] / (a[k] or 1) for a, b in zip(rows["off"], rows[mode])]
                 if k == 0 and mode == "on":
                     paired_wall[tree] = paired
                 print(f"  {what:22s} off {fmt.format(off)}  on {fmt.format(on)}  paired on / off: median "
