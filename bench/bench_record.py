@@ -199,7 +199,19 @@ def capture(duration: float, seed: int, stream: str) -> float:
             told[0] = obj[1]
         kept.append(P._LEN.pack(len(data)) + data + P._LEN.pack(start) + P._LEN.pack(len(chunk)) + chunk)
         return data
+    try:   # the child's arguments: its own pickle since session 18 (core.recording.fork)
+        from core.recording.fork import _Child
+    except ImportError:
+        _Child = None
+    start = getattr(_Child, "start", None)
+
+    def told_args(self, args, fds):   # (kept first: what feed reads the child's options from)
+        data = pickle.dumps(args, protocol=pickle.HIGHEST_PROTOCOL)
+        kept.insert(0, P._LEN.pack(len(data)) + data + P._LEN.pack(0) + P._LEN.pack(0))
+        return start(self, args, fds)
     P._dumps, P.ProcessRecorder.__init__ = tee, keep
+    if start is not None:
+        _Child.start = told_args
     tmp = _scratch("bench-record-child-")
     _TMP.append(tmp)
     try:
@@ -207,6 +219,8 @@ def capture(duration: float, seed: int, stream: str) -> float:
                      record=os.path.join(tmp, "run.mcap"))
     finally:
         P._dumps, P.ProcessRecorder.__init__ = dumps, init
+        if start is not None:
+            _Child.start = start
     with open(stream, "wb") as fh:
         fh.write(b"".join(kept))
     return duration
@@ -239,8 +253,9 @@ def feed(stream: str, out: str) -> dict:
     fd, mm = P._shared_ring(size)
     c0 = time.thread_time()
     copying = 0.0
-    rec = C._ChildRecorder(out, frame_every=frame_every, max_pending_frames=max_frames,
-                           flush_s=flush_s, lossless=True)
+    # (None: the writer's own default, as the child takes it: _child)
+    opts = {k: v for k, v in (("max_pending_frames", max_frames), ("flush_s", flush_s)) if v is not None}
+    rec = C._ChildRecorder(out, frame_every=frame_every, lossless=True, **opts)
     ring = C._RingReader(rec, fd, size)
     take = getattr(C, "_take_batch", None) or _take_batch_before
     for raw, start, chunk in frames[1:]:

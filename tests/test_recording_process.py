@@ -489,3 +489,22 @@ def test_a_tick_record_that_cannot_be_built_mid_batch_is_counted_dropped_and_the
     assert [m for t, m in process if t == "/sonarservo/tick"] == good
     assert process[-1][1] == thread[-1][1]                  # the run's last message (the summary)
     assert proc.status()["records_dropped"] == bad
+
+
+def test_the_close_returns_once_the_child_says_the_file_is_finished(tmp_path):
+    """The child tells the parent the file is finished, with its CPU, and closes its pipe
+    (``child._done``): the close returns then, not at the child's exit (its memory torn down
+    first), which a thread of the parent's reaps (no zombie is left); the file is complete."""
+    import os
+    import threading
+    rec = ProcessRecorder(tmp_path / "done.mcap")
+    pid = rec._proc.pid
+    _record(rec, 1.0)
+    assert rec._child_done is not None and rec._child_done > 0.0
+    assert rec._proc.returncode == 0 and rec.child_cpu_s > 0.0
+    for t in threading.enumerate():
+        if t.name == "core-recorder-reap":
+            t.join()
+    with pytest.raises(ChildProcessError):   # reaped: by the close itself or by its thread
+        os.waitpid(pid, os.WNOHANG)
+    assert _messages(tmp_path / "done.mcap")

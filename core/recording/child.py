@@ -130,7 +130,32 @@ def _child(sock_fd: int) -> int:
         rec.report()
     rec.close()
     rec.report(force=True)
+    _done(rec)
     return 0
+
+
+def _done(rec: "_ChildRecorder") -> None:
+    """The file finished (its summary and footer written, sent to the disk, its lock
+    released): the parent told so, with this process' CPU so far (user + system, s), and the
+    pipe to it closed (``/dev/null`` in its place), so that the parent's close returns now
+    rather than at this process' exit, which tears down its memory first (~20 ms of the
+    recorded run's wall after its loop; docs/PERFORMANCE.md, rec, session 19)."""
+    out = rec._report_fd
+    if out is None:   # (the parent is gone)
+        return
+    import resource
+    ru = resource.getrusage(resource.RUSAGE_SELF)
+    try:
+        _send(out, ("done", ru.ru_utime + ru.ru_stime))
+    except OSError:
+        pass
+    rec._report_fd = None
+    try:
+        nul = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(nul, out)
+        os.close(nul)
+    except OSError:   # the parent sees the pipe's end at the exit, as before
+        pass
 
 
 class _ChildRecorder(_McapRecorder):

@@ -408,6 +408,14 @@ def _built(record: dict | bytes) -> dict | bytes:
     return record
 
 
+def _wait_gone(pid: int) -> None:
+    """The child ``pid`` reaped once it has exited (no zombie left behind)."""
+    try:
+        os.waitpid(pid, 0)
+    except ChildProcessError:
+        pass
+
+
 def _probe(path: str) -> None:
     """ValueError with the writer's own reason if the file ``path`` cannot be written (the
     child opens it for good; a file that did not exist is not left behind)."""
@@ -545,6 +553,9 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
                 break
             if msg[0] == "ready":
                 self.ready.set()
+                continue
+            if msg[0] == "done":   # the file finished; its CPU (child._done): the last report
+                self._child_done = msg[1]
                 continue
             if msg[0] == "error":   # the file could not be opened after all: the recording stops
                 with self._lock:
@@ -1040,17 +1051,35 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
             self._proc.stdin.close()
         except OSError:
             pass
-        try:
-            _, code, ru = os.wait4(self._proc.pid, 0)
-            self._proc.returncode = os.waitstatus_to_exitcode(code)
-            #: CPU time the child used, s (user + system): what writing the recording cost
-            self.child_cpu_s = ru.ru_utime + ru.ru_stime
-        except ChildProcessError:
-            self._proc.wait()
+        # the child's reports to their end: its "done" (the file finished) and its pipe closed,
+        # or its exit (killed, failed, or a child from before "done")
         self._reader.join()
+        self._reap()
         if self._filling is not None:
             self._filling.join()
         self._ring.close()
+
+    _child_done: float | None = None   # the child's CPU, s, as it said the file finished
+
+    def _reap(self) -> None:
+        """The child's exit waited for (its exit code, :attr:`child_cpu_s` from ``os.wait4``);
+        a child that said the file is finished (:attr:`_child_done`) is not: its exit (its
+        memory torn down, some ms) is reaped by a thread of its own, its exit code the 0 a
+        finished child exits with, its CPU what it said."""
+        done = self._child_done
+        try:
+            pid, code, ru = os.wait4(self._proc.pid, 0 if done is None else os.WNOHANG)
+        except ChildProcessError:
+            self._proc.wait()
+            return
+        if pid:
+            self._proc.returncode = os.waitstatus_to_exitcode(code)
+            #: CPU time the child used, s (user + system): what writing the recording cost
+            self.child_cpu_s = ru.ru_utime + ru.ru_stime
+            return
+        self._proc.returncode, self.child_cpu_s = 0, done
+        threading.Thread(target=_wait_gone, args=(self._proc.pid,), name="core-recorder-reap",
+                         daemon=True).start()
 
     def __enter__(self) -> "ProcessRecorder":
         return self
