@@ -9,7 +9,7 @@ name); relative imports are resolved against the importing module's package. A c
 strongly connected part of that graph with more than one module; the test names each one as
 a path, with the file and line of every import on it.
 
-:data:`KNOWN` lists circles being removed elsewhere, each with its issue (one today),
+:data:`KNOWN` lists circles being removed elsewhere, each with its issue (none today),
 and an entry that no longer matches a circle fails too, so it goes when its circle does.
 """
 from __future__ import annotations
@@ -20,11 +20,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 PACKAGES = ("core", "sim", "tools", "console", "sonarservo")
 #: circles known and being removed elsewhere: frozenset of their modules -> "issue N: ..."
-KNOWN: dict[frozenset[str], str] = {
-    frozenset({"core.recording.child", "core.recording.process", "core.recording.fork"}):
-        "issue 25 (session 18's split of the recorder's child): the child reads the ring's "
-        "layout constants from the loop's module; they go to a module of their own",
-}
+KNOWN: dict[frozenset[str], str] = {}
 
 
 def module_files(root: Path, packages=PACKAGES) -> dict[str, tuple[Path, bool]]:

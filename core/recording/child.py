@@ -28,7 +28,7 @@ from core import messages as M
 from core.recording import cdr
 from core.recording import schemas as S
 from core.recording.base import fix_record_of
-from core.recording.process import (
+from core.recording.ring import (
     _BEARINGS_AT, _CODE, _IMAGE_AT, _LAYOUTS, _PIXELS, _PIXELS_HEAD, _POLL, _POLL_HEAD, _Q, _R_ARMED,
     _R_COUNTS, _R_EKEYS, _R_ERR_AT, _R_EST_F, _R_HAS_EST, _R_MODE, _R_NONE, _R_PT, _R_SIG, _R_T,
     _R_TAU, _R_VALID, _RING_AT, _TICK, _TICK_HEAD, _WRAP, _PixelsInRing, _canonical, _isfinite,

@@ -20,7 +20,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-_LEN = struct.Struct("<Q")   # a pipe message's length, then its pickle (process._send, _recv)
+_LEN = struct.Struct("<Q")   # a pipe message's length, then its pickle (ring._send, _recv)
 
 
 def _child_path(root: str) -> str:
