@@ -237,6 +237,10 @@ def feed(stream: str, out: str) -> dict:
         import core.recording.child as C
     except ImportError:
         C = P
+    try:   # the ring's layout (the frames' _PixelsInRing): its own module since session 19
+        import core.recording.ring  # noqa: F401
+    except ImportError:   # (a stream captured here, fed to an older tree: its process' names)
+        sys.modules["core.recording.ring"] = P
     with open(stream, "rb") as fh:
         data = fh.read()
     frames, at, L = [], 0, P._LEN

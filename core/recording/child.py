@@ -69,6 +69,7 @@ def _take_batch(ring: Any, rec: Any, msg: tuple) -> None:
             rec.feed(ns, item)
     if ring is not None:
         ring.read(head)
+        ring.settle()
     rec._after_batch()
 
 
@@ -459,7 +460,9 @@ class _RingReader:
             elif code == _PIXELS:   # a frame's, kept for the frame that comes through the pipe
                 n = int(_PIXELS_HEAD.unpack_from(mm, off)[1])
                 at = off + _PIXELS_HEAD.size
-                self.pixels[tail] = np.frombuffer(mm, np.uint8, n, at).copy()
+                # (where they are, not a copy: the tail told the loop stays before them until
+                # their frame is written, :meth:`_told`, or copied at the batch's end, :meth:`settle`)
+                self.pixels[tail] = np.frombuffer(mm, np.uint8, n, at)
                 tail += _PIXELS_HEAD.size + ((n + 7) & ~7)
             elif code == _WRAP:
                 tail += self.size - (tail & mask)
@@ -467,7 +470,25 @@ class _RingReader:
                 raise ValueError(f"the recorder's ring: a record of kind {code!r} at byte {tail}")
         self._write(msgs, ends, last_t)
         self.tail = tail
-        _Q.pack_into(mm, 0, tail)
+        self._told()
+
+    def _told(self) -> None:
+        """How far the loop may write again told it: the tail, or the first frame's pixels read
+        in the ring and not yet written (their frame's item not yet come: they are the ring's
+        own bytes), which the loop must not overwrite."""
+        held = [at for at, px in self.pixels.items() if px.base is not None] if self.pixels else ()
+        _Q.pack_into(self.mm, 0, min(held) if held else self.tail)
+
+    def settle(self) -> None:
+        """A batch's end (``_take_batch``): pixels whose frame has not come (it comes with the
+        next batch: a hand-over between a poll's frames) copied out of the ring, and the whole
+        tail told, so that the loop, which may wait for that room to hand their frame over,
+        never waits on them."""
+        if self.pixels:
+            for at, px in self.pixels.items():
+                if px.base is not None:
+                    self.pixels[at] = px.copy()
+            self._told()
 
     def _write(self, msgs: list, ends: list, last_t: float | None) -> None:
         """Items' messages read from the ring (:meth:`read`) to the recorder: in one pass
