@@ -38,8 +38,10 @@ from core.recording.writer import McapRecorder as _McapRecorder, frames_in, soft
 #: the child reports its counters at least this often, s
 STATUS_S = 0.25
 #: the child has the disk take its file's pages (``os.fdatasync``, in a thread) each time this
-#: many more bytes are written, so that little is left for the close's ``fsync``
-SYNC_BYTES = 4 << 20
+#: many more bytes are written, so that little is left for the close's ``fsync`` (1 MB since
+#: session 19, about one hand-over's of an image run: with 4 MB the close's fsync had up to
+#: 4 MB to send, 3-15 ms of the recorded run's wall after its loop at load 7)
+SYNC_BYTES = 1 << 20
 
 
 def _take_batch(ring: Any, rec: Any, msg: tuple) -> None:
