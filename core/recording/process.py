@@ -505,6 +505,12 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
             except OSError:
                 pass
 
+    def hand_over(self) -> None:
+        """What the loop keeps handed to the child now (a run's loop over: the child writes it
+        while the caller scores the run, rather than after its summary, at the close)."""
+        if not self._closed:
+            self._hand_over()
+
     def _send_out(self, obj: Any) -> None:
         """``obj`` to the child through the pipe (non-blocking: :func:`_send`'s framing), waiting
         while the pipe is full for at most :data:`STALL_S` of the child taking nothing; then

@@ -531,6 +531,10 @@ def _run(scenario: Any, seed: int | None, duration: float | None, record: str | 
         # (the process's first stretch loads the compiled loop: start-up, left out)
         wall_time = time.perf_counter() - w0 - stretch_stats.warm_s
         cpu_time = time.process_time() - c0 - stretch_stats.warm_cpu_s
+    if rec is not None and hasattr(rec, "hand_over"):
+        # what the loop kept handed to the recorder's child now: it writes it while the run
+        # is scored below, not after the summary (the close waits for what is left)
+        rec.hand_over()
     flush_rows()
     rows = rows[:min(k, n)]
     t = rows[:, 0]
