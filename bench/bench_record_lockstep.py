@@ -43,10 +43,11 @@ over DIR's taken in the same round.
 ``--process`` runs whole processes instead, as a user's ``sonarservo run --record`` is one:
 fresh ``sonarservo run paper-calm --seed N --duration D --json F [--record G]`` processes
 (:func:`process_runs`; the CLI's own ``main``, started by a two-line launcher, :data:`LAUNCH`,
-which only notes the monotonic clock when the loop (``sim.stretch.run_lockstep``) returns),
-alternated unrecorded / recorded, a pair a round. Per process: its wall from its start to its
-exit (the recording finished, the JSON written), the run's own ``realtime_factor`` (the loop's
-wall) and the time from the loop's end to the process's exit. Reported: medians and the paired
+which only notes the monotonic clock when the loop (``sim.stretch.run_lockstep``) returns,
+and the loop thread's CPU time and minor page faults over it), alternated unrecorded /
+recorded, a pair a round. Per process: its wall from its start to its exit (the recording
+finished, the JSON written), the run's own ``realtime_factor`` (the loop's wall), the time
+from the loop's end to the process's exit, and the loop thread's CPU and minor faults. Reported: medians and the paired
 ratios recorded / unrecorded; with ``--compare-tree DIR`` a pair of each tree a round (the
 order swapped every round), and this tree's paired process wall over DIR's in the same round.
 """
