@@ -28,7 +28,7 @@ from core import messages as M
 from core.recording import cdr
 from core.recording import schemas as S
 from core.recording.base import fix_record_of
-from core.recording.process import (
+from core.recording.ring import (
     _BEARINGS_AT, _CODE, _IMAGE_AT, _LAYOUTS, _PIXELS, _PIXELS_HEAD, _POLL, _POLL_HEAD, _Q, _R_ARMED,
     _R_COUNTS, _R_EKEYS, _R_ERR_AT, _R_EST_F, _R_HAS_EST, _R_MODE, _R_NONE, _R_PT, _R_SIG, _R_T,
     _R_TAU, _R_VALID, _RING_AT, _TICK, _TICK_HEAD, _WRAP, _PixelsInRing, _canonical, _isfinite,
@@ -38,8 +38,10 @@ from core.recording.writer import McapRecorder as _McapRecorder, frames_in, soft
 #: the child reports its counters at least this often, s
 STATUS_S = 0.25
 #: the child has the disk take its file's pages (``os.fdatasync``, in a thread) each time this
-#: many more bytes are written, so that little is left for the close's ``fsync``
-SYNC_BYTES = 4 << 20
+#: many more bytes are written, so that little is left for the close's ``fsync`` (1 MB since
+#: session 19, about one hand-over's of an image run: with 4 MB the close's fsync had up to
+#: 4 MB to send, 3-15 ms of the recorded run's wall after its loop at load 7)
+SYNC_BYTES = 1 << 20
 
 
 def _take_batch(ring: Any, rec: Any, msg: tuple) -> None:
@@ -69,6 +71,7 @@ def _take_batch(ring: Any, rec: Any, msg: tuple) -> None:
             rec.feed(ns, item)
     if ring is not None:
         ring.read(head)
+        ring.settle()
     rec._after_batch()
 
 
@@ -130,7 +133,32 @@ def _child(sock_fd: int) -> int:
         rec.report()
     rec.close()
     rec.report(force=True)
+    _done(rec)
     return 0
+
+
+def _done(rec: "_ChildRecorder") -> None:
+    """The file finished (its summary and footer written, sent to the disk, its lock
+    released): the parent told so, with this process' CPU so far (user + system, s), and the
+    pipe to it closed (``/dev/null`` in its place), so that the parent's close returns now
+    rather than at this process' exit, which tears down its memory first (~20 ms of the
+    recorded run's wall after its loop; docs/PERFORMANCE.md, rec, session 19)."""
+    out = rec._report_fd
+    if out is None:   # (the parent is gone)
+        return
+    import resource
+    ru = resource.getrusage(resource.RUSAGE_SELF)
+    try:
+        _send(out, ("done", ru.ru_utime + ru.ru_stime))
+    except OSError:
+        pass
+    rec._report_fd = None
+    try:
+        nul = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(nul, out)
+        os.close(nul)
+    except OSError:   # the parent sees the pipe's end at the exit, as before
+        pass
 
 
 class _ChildRecorder(_McapRecorder):
@@ -434,7 +462,9 @@ class _RingReader:
             elif code == _PIXELS:   # a frame's, kept for the frame that comes through the pipe
                 n = int(_PIXELS_HEAD.unpack_from(mm, off)[1])
                 at = off + _PIXELS_HEAD.size
-                self.pixels[tail] = np.frombuffer(mm, np.uint8, n, at).copy()
+                # (where they are, not a copy: the tail told the loop stays before them until
+                # their frame is written, :meth:`_told`, or copied at the batch's end, :meth:`settle`)
+                self.pixels[tail] = np.frombuffer(mm, np.uint8, n, at)
                 tail += _PIXELS_HEAD.size + ((n + 7) & ~7)
             elif code == _WRAP:
                 tail += self.size - (tail & mask)
@@ -442,7 +472,25 @@ class _RingReader:
                 raise ValueError(f"the recorder's ring: a record of kind {code!r} at byte {tail}")
         self._write(msgs, ends, last_t)
         self.tail = tail
-        _Q.pack_into(mm, 0, tail)
+        self._told()
+
+    def _told(self) -> None:
+        """How far the loop may write again told it: the tail, or the first frame's pixels read
+        in the ring and not yet written (their frame's item not yet come: they are the ring's
+        own bytes), which the loop must not overwrite."""
+        held = [at for at, px in self.pixels.items() if px.base is not None] if self.pixels else ()
+        _Q.pack_into(self.mm, 0, min(held) if held else self.tail)
+
+    def settle(self) -> None:
+        """A batch's end (``_take_batch``): pixels whose frame has not come (it comes with the
+        next batch: a hand-over between a poll's frames) copied out of the ring, and the whole
+        tail told, so that the loop, which may wait for that room to hand their frame over,
+        never waits on them."""
+        if self.pixels:
+            for at, px in self.pixels.items():
+                if px.base is not None:
+                    self.pixels[at] = px.copy()
+            self._told()
 
     def _write(self, msgs: list, ends: list, last_t: float | None) -> None:
         """Items' messages read from the ring (:meth:`read`) to the recorder: in one pass
