@@ -17,8 +17,14 @@ holds off the wall with sway and yaw until the surge responds again (:func:`evas
 whatever the integrator said); pushed astern (running away from the wall), its mirror image
 (:func:`surge_pushed_astern_evades`: left to the ladder, the vehicle ran out of the sonar's reach
 and 0.2 m/s set it back onto the wall). :func:`sea_calm` and :func:`sea_may_push` now word what
-the integrator said in those reasons. What a powered stuck thruster still does: it carries the
-vehicle along the wall, into the side wall of a tank (docs/SCENARIOS.md).
+the integrator said in those reasons. A powered stuck thruster carries the vehicle along the
+wall (~0.5 m/s with 20 N stuck): in the 16 m tank it reached the side wall (session 19: 73
+contacts in 0.1 m/s), the detector having taken the side wall ahead for the wall evaded. So
+during an evasion a fix of another wall is refused (:meth:`Evasion._evasion_fix`) and the hold
+turns the run back within :data:`EVADE_RUN_M` of where it began (:meth:`Evasion._run_bounded`);
+the heading found on the frozen integrator's word is raised to its bound on the live evidence of
+closing (:meth:`Evasion._heading_live`); a link fault's keep-clear flies the evasion on
+(core.engine.ladder ``keep_clear_through_link_fault``).
 """
 from __future__ import annotations
 
@@ -55,6 +61,22 @@ LEARNT_TIME_CONSTANTS = 3.0
 #: a holding evasion's sway fades from full at the clear distance to none this far beyond
 #: it, m (:meth:`Evasion._evade_control`)
 EVADE_HOLD_BAND_M = 0.5
+#: a holding evasion turns the stuck surge's run back once it has carried the vehicle this
+#: far along the wall from where the hold began, m, dead-reckoned (:meth:`Evasion._run_bounded`:
+#: in the 16 m tank the run went on into the side wall)
+EVADE_RUN_M = 1.5
+#: stuck ahead, a turn back passes facing away from the wall: the heading it ends on is set
+#: once the heading is within this of facing away, deg
+EVADE_TURN_VIA_DEG = 30.0
+#: stuck ahead, this long after the evasion began (its turn made, its speeds settled) a
+#: vehicle still closing on the wall says the heading is too small for the sea there is, s
+#: (:meth:`Evasion._heading_live`)
+EVADE_SETTLE_S = 4.0
+#: the reason a fix of another wall is refused during an evasion (:meth:`Evasion._evasion_fix`)
+OTHER_WALL_REASON = "another wall during the surge evasion"
+#: stuck ahead (the run nose first), another wall's fix this near turns the run back, m
+#: (:meth:`Evasion._wall_ahead`: ~0.45 m/s with 16 N stuck stops within ~1 m of the turn)
+EVADE_AHEAD_M = 3.0
 
 
 def sonar_disagrees(e, s: Situation) -> str | None:
@@ -245,11 +267,126 @@ class Evasion:
             closing = -distance_rate(psi, phi, theta, (u, v + lever_x * r, w))
         return self.surge_monitor.update(t, X, (u, v, w, 0.0, 0.0, r), closing)
 
+    def _evasion_fix(self, fix):
+        """A fix during an evasion, refused when its wall's normal lies beyond the detector's
+        ``max_jump_psi_deg`` of the estimate's at its capture: another wall's (the side wall
+        ahead of the stuck surge's run, the far wall of a tank). The evasion yaws the fan along
+        the wall it evades, and the detector's re-acquisition rule (fixes that agree with one
+        another, refused for ``reacquire_frames``) took the side wall for it: tank-circuit, X
+        stuck astern at 61 s, the estimate on the north wall at 67 s and on the east wall at
+        85 s, the hold then holding off the wrong wall. Such a fix (accepted, or refused by the
+        gate for its innovation or jump) is refused with :data:`OTHER_WALL_REASON`: it neither
+        moves the estimate nor counts as the sonar disagreeing (``sonar_disagrees``,
+        ``Engine._sonar_outranks``); x and psi are dead-reckoned on the DVL and the gyro until a
+        fix of the wall evaded comes. Other fixes unchanged."""
+        psi_est = self.fusion.predicted_at(fix.t)[1]
+        if not (math.isfinite(psi_est) and math.isfinite(fix.psi)):
+            return fix
+        off = wrap(fix.psi - psi_est)
+        if abs(off) <= math.radians(self.detector.config.max_jump_psi_deg):
+            return fix
+        self._wall_ahead(fix, off)
+        return _replace(fix, accepted=False,
+                        reason=f"{OTHER_WALL_REASON}: its normal {math.degrees(off):+.0f} deg "
+                               f"off the wall evaded's (the detector: {fix.reason})")
+
+    def _wall_ahead(self, fix, off: float) -> None:
+        """Stuck ahead the evasion runs nose first along the wall it evades: another wall's
+        fix (:meth:`_evasion_fix`; ``off`` its normal's angle from the wall evaded's, rad)
+        within :data:`EVADE_AHEAD_M`, with ``min_inliers``, across the run's way (``off``
+        within 60-120 deg, on the side the run goes: a wall at +y has ``off`` -90 deg), is the
+        wall ahead of the run (a tank's side wall: tank-circuit, X
+        stuck ahead at 61 s with x_d 1.2 m, the run from 64.8 s reached the north wall 4.4 m
+        ahead at 75 s and pressed on it for 48 s). The run turns back as the hold's bound turns
+        it (:meth:`_run_bounded`: through facing away from the wall evaded, then to the mirror
+        heading), once: not while a turn is under way. An info alert says so."""
+        ev = self.mode_state.evasion
+        run = math.copysign(1.0, ev.force_N * ev.psi_e)   # the way the stuck surge drives (+-y)
+        if (ev.force_N < 0.0 or ev.turn_to is not None or not math.isfinite(fix.x)
+                or fix.x > EVADE_AHEAD_M or fix.inliers < self.detector.config.min_inliers
+                or not math.radians(60.0) <= abs(off) <= math.radians(120.0)
+                or run * off > 0.0):
+            return
+        self.mode_state.evasion = _replace(ev, psi_e=math.copysign(math.pi, ev.psi_e),
+                                           turn_to=-ev.psi_e)
+        self._alert("info", f"surge evasion: another wall {fix.x:.2f} m ahead of the run: "
+                            f"turning back to {math.degrees(-ev.psi_e):+.0f} deg through facing "
+                            f"away from the wall")
+
+    def _run_bounded(self, est: Estimate, ev: EvasionState) -> EvasionState:
+        """A holding evasion's along-wall run bounded: the distance run since the hold began
+        (``EvasionState.along_m``, the estimate's ydot each tick) beyond :data:`EVADE_RUN_M`
+        the way the stuck surge drives (the sign of ``force_N sin psi_e``) turns the heading
+        back to its mirror image, ``-psi_e``, so that the vehicle goes to and fro within
+        +-:data:`EVADE_RUN_M` of where the hold began (plus the turns' overshoot, ~1.3 m)
+        whatever lies along the wall. Stuck astern the turn passes facing the wall (the stuck
+        thrust then pushes off it, the fan on the wall); stuck ahead it passes facing away from
+        the wall (``turn_to``: the heading first to +-pi, then to the mirror image once within
+        :data:`EVADE_TURN_VIA_DEG` of it), never the stuck thrust into the wall. Returns the
+        evasion state in force (``mode_state.evasion``), an info alert at each turn."""
+        ydot = est.ydot if math.isfinite(est.ydot) else 0.0
+        along = ev.along_m + ydot * self.config.period_s
+        psi_e, turn_to = ev.psi_e, ev.turn_to
+        if turn_to is not None:
+            ev = self._turn_through(est, ev)
+            psi_e, turn_to = ev.psi_e, ev.turn_to
+        elif math.copysign(1.0, ev.force_N * ev.psi_e) * along > EVADE_RUN_M:
+            if ev.force_N >= 0.0:   # ahead: through facing away from the wall
+                psi_e, turn_to = math.copysign(math.pi, ev.psi_e), -ev.psi_e
+            else:                   # astern: through facing the wall
+                psi_e = -ev.psi_e
+            self._alert("info", f"surge evasion: {along:+.1f} m along the wall since the hold "
+                                f"began: turning back to {math.degrees(-ev.psi_e):+.0f} deg "
+                                f"(the stuck surge's run kept within {EVADE_RUN_M:g} m)")
+        ev = _replace(ev, along_m=along, psi_e=psi_e, turn_to=turn_to)
+        self.mode_state.evasion = ev
+        return ev
+
+    def _turn_through(self, est: Estimate, ev: EvasionState) -> EvasionState:
+        """A turn back stuck ahead under way (``turn_to``): within :data:`EVADE_TURN_VIA_DEG`
+        of facing away from the wall, the heading goes on to ``turn_to``. Returns the evasion
+        state in force."""
+        if not (math.isfinite(est.psi)
+                and abs(wrap(est.psi - math.pi)) <= math.radians(EVADE_TURN_VIA_DEG)):
+            return ev
+        ev = _replace(ev, psi_e=ev.turn_to, turn_to=None)
+        self.mode_state.evasion = ev
+        return ev
+
+    def _heading_live(self, est: Estimate, ev: EvasionState) -> EvasionState:
+        """Stuck ahead, not yet holding: the heading raised to the bound of
+        ``core.control.EVADE_HEADING_DEG`` when the vehicle still closes on the wall
+        :data:`EVADE_SETTLE_S` after the evasion began (the surge monitor's mean closing speed,
+        the DVL over ground and the heading: live, where the heading's word on the sea,
+        :func:`sea_current_mps`, is the distance integrator's, frozen since the fault). A
+        current rising after the fault is what it sees: the heading found for the calm sea
+        closed on the wall. A warning says so. Returns the evasion state in force."""
+        m, bound = self.surge_monitor, math.radians(EVADE_HEADING_DEG[1])
+        if (ev.holding or ev.force_N < 0.0 or abs(ev.psi_e) >= bound
+                or self.t - ev.since < EVADE_SETTLE_S
+                or not m.closing_mps >= m.config.closing_min_mps):
+            return ev
+        ev = _replace(ev, psi_e=math.copysign(bound, ev.psi_e))
+        self.mode_state.evasion = ev
+        self._alert("warning", f"surge evasion still closing on the wall at "
+                               f"{m.closing_mps:.2f} m/s {self.t - ev.since:.0f} s on (a sea the "
+                               f"frozen distance integrator did not see): heading raised to "
+                               f"{math.degrees(ev.psi_e):+.0f} deg")
+        return ev
+
     def _evade_control(self, est: Estimate) -> np.ndarray:
         """The evasion's thrust: depth held as in station keeping (eq. 7-8's heave row),
-        surge, sway and yaw from :func:`core.control.evasion_control`."""
+        surge, sway and yaw from :func:`core.control.evasion_control`, to a heading raised on
+        live evidence (:meth:`_heading_live`) and, holding, turned back to bound the run along
+        the wall (:meth:`_run_bounded`)."""
         self._station_keep(est)
         ev = self.mode_state.evasion
+        if ev.holding:
+            ev = self._run_bounded(est, ev)
+        elif ev.turn_to is not None:   # (a wall ahead turned the run back: _wall_ahead)
+            ev = self._turn_through(est, ev)
+        else:
+            ev = self._heading_live(est, ev)
         psi = est.psi if math.isfinite(est.psi) else ev.psi_e
         nu = np.array([_finite(est.u), _finite(est.v), _finite(est.w), 0.0, 0.0, _finite(est.r)])
         xyn = evasion_control(psi, nu, ev.psi_e, self.model)
@@ -257,7 +394,7 @@ class Evasion:
         if astern:   # the mirror image: half ahead, against the stuck astern
             xyn[0] = -xyn[0]
         if ev.holding:   # holding off the wall: the sway fades out beyond the clear distance
-            xyn[1] *= self._hold_sway_fraction(est.x, astern)
+            xyn[1] *= self._hold_sway_fraction(est.x)
         tau_raw = self.tau_raw.copy()
         tau_raw[[0, 1, 3]] = xyn[[0, 1, 3]]
         tau, sat = saturate(tau_raw, self.model.tau_max)
@@ -269,17 +406,19 @@ class Evasion:
                        "e_ydot": None}
         return tau
 
-    def _hold_sway_fraction(self, x: float, astern: bool = False) -> float:
+    def _hold_sway_fraction(self, x: float) -> float:
         """A holding evasion's share of full sway off the wall at the wall's distance ``x``:
         1 up to the clear distance, falling linearly to 0 at :data:`EVADE_HOLD_BAND_M` beyond
         it (the stuck surge and the sea push it back: it settles within the band); 1 without
-        a distance. Stuck ``astern`` the stuck surge's share pushes it off the wall: the
-        fraction goes on falling beyond the band, to -1 (full sway towards the wall) another
-        band out, so that it settles within the sonar's reach."""
+        a distance. Beyond the band the fraction goes on falling, to -1 (full sway towards the
+        wall) another band out, so that it settles within the sonar's reach: stuck astern the
+        stuck surge's share pushes it off the wall, and a turn back stuck ahead
+        (:meth:`_run_bounded`) passes facing away from it (session 19: before, only astern;
+        stuck ahead each turn carried the vehicle ~0.8 m further off, into a tank's far
+        wall)."""
         if not math.isfinite(x):
             return 1.0
-        lo = -1.0 if astern else 0.0
-        return min(1.0, max(lo, (_clear_distance(self) + EVADE_HOLD_BAND_M - x)
+        return min(1.0, max(-1.0, (_clear_distance(self) + EVADE_HOLD_BAND_M - x)
                             / EVADE_HOLD_BAND_M))
 
 # -- 4. the evasion stage's guards and actions (core.modes.TRANSITIONS, stage "evasion") -----
@@ -469,4 +608,11 @@ def evasion_hold_nearing(e, s: Situation) -> str | None:
 
 @action
 def note_hold_nearing(e, s: Situation | None) -> None:
-    e.mode_state.evasion = _replace(e.mode_state.evasion, near_alarm=True)
+    """The alarm noted; stuck ahead (not turning back) the heading goes to the bound of
+    ``core.control.EVADE_HEADING_DEG``, full sway's most off the wall (the heading's word on
+    the sea was the frozen distance integrator's: :meth:`Evasion._heading_live`)."""
+    ev = e.mode_state.evasion
+    psi_e = ev.psi_e
+    if ev.force_N >= 0.0 and ev.turn_to is None:
+        psi_e = math.copysign(math.radians(EVADE_HEADING_DEG[1]), psi_e)
+    e.mode_state.evasion = _replace(ev, near_alarm=True, psi_e=psi_e)

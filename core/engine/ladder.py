@@ -666,11 +666,16 @@ def link_fault_keeps_clear_calm(e, s: Situation, calm: Calm) -> float | None:
 def keep_clear_through_link_fault(e, s: Situation) -> None:
     """FAILSAFE's keep-clear on the sonar (``core.engine.laws``: eqs. 7-8 holding the hold-off
     distance, no along-wall motion), sent through the link fault (``link_fault``), latched
-    beyond ``LINK_FAULT_RESUME_S``; the integrators kept (no new start)."""
+    beyond ``LINK_FAULT_RESUME_S``; the integrators kept (no new start). A surge evasion under
+    way goes on (``ControlLaws._law_failsafe`` flies it: eqs. 7-8 cannot back off a stuck
+    surge, and holding off the wall with them ran it astern out of the sonar's reach, paper-calm
+    in 0.1 m/s: x 4.3 -> 10 m, the keep-clear lost with the fixes, neutral, the arm ended)."""
     ms = e.mode_state
     ms.failsafe = FailsafeState(latched=s.found["link keep clear"][1], action="zero",
                                 keep_clear=ON_SONAR, link_fault=True)
-    ms.evasion = None
+    if ms.evasion is not None and not s.found["link keep clear"][1]:
+        e._alert("warning", "link fault during the surge evasion: the evasion goes on, sent "
+                            "through the link fault (eqs. 7-8 cannot back off a stuck surge)")
 
 
 @guard
@@ -694,7 +699,10 @@ def link_fault_over_calm(e, s: Situation, calm: Calm) -> float | None:
 
 @action
 def end_link_keep_clear(e, s: Situation) -> None:
+    """The keep-clear over; a surge evasion flown through it ends too (the ladder's rows
+    below judge the flight afresh, the surge monitor finds a stuck surge again)."""
     e.mode_state.failsafe = FailsafeState()
+    e.mode_state.evasion = None
 
 
 def link_fault(link) -> tuple[str, float] | None:

@@ -104,6 +104,13 @@ class EvasionState:
         sway in proportion to the distance instead of full sway.
     near_alarm : bool
         Holding, the operator alarmed that the wall nears (``evasion_hold_nearing``).
+    along_m : float
+        Holding, how far along the wall the vehicle has gone since the hold began, m
+        (dead-reckoned on the estimate's ydot): the stuck surge's run is turned back beyond
+        ``core.engine.evasion.EVADE_RUN_M`` (``Evasion._run_bounded``).
+    turn_to : float or None
+        Stuck ahead and turning back, the heading the turn ends on, rad; meanwhile ``psi_e``
+        faces away from the wall (the stuck thrust never turns through the wall).
     """
 
     since: float
@@ -111,6 +118,8 @@ class EvasionState:
     force_N: float
     holding: bool = False
     near_alarm: bool = False
+    along_m: float = 0.0
+    turn_to: float | None = None
 
 
 @dataclass(frozen=True, slots=True)

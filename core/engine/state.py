@@ -425,7 +425,8 @@ ADDED_SINCE = {"engine": {"_corner_run": None, "_pre_turn": None, "_detector_cha
 #: fields added to the core's dataclasses since version 3's first recordings, by type: what a
 #: recording without one restores (a FAILSAFE of its time never kept clear through a link
 #: fault, session 18)
-FIELDS_ADDED_SINCE = {"core.engine.machine:FailsafeState": {"link_fault": False}}
+FIELDS_ADDED_SINCE = {"core.engine.machine:FailsafeState": {"link_fault": False},
+                      "core.engine.machine:EvasionState": {"along_m": 0.0, "turn_to": None}}
 
 
 def restore(engine: Any, state: EngineState) -> None:
