@@ -74,8 +74,10 @@ def test_stuck_astern_is_never_disarmed_and_holds_off_the_wall_within_the_sonars
     assert r["contacts"] == 0, r["contacts"]
     t, x, tau = r["t"], r["x"], r["tau"]
     after = t > 66.0
-    # held 4-5.5 m off the wall (x_d 4 m, its 0.5 m band and the band beyond it), powered
-    assert 3.9 < x[after].min() and x[after].max() < 5.6, (x[after].min(), x[after].max())
+    # held off the wall within the sonar's 8 m (x_d 4 m, its 0.5 m band and the band beyond
+    # it: 4-5.5 m; since session 19 the run along the wall turns back 1.5 m from where the
+    # hold began, through facing the wall, the stuck thrust pushing it off meanwhile: 3.5-6.2 m)
+    assert 3.4 < x[after].min() and x[after].max() < 6.5, (x[after].min(), x[after].max())
     assert r["armed"] and np.abs(tau[after]).max() > 0.0
     assert not [m for _, m, _ in r["modes"] if m == "FAILSAFE"], r["modes"]
     (t_ev, _, why), (t_hold, _, hold) = [m for m in r["modes"] if m[1] == "TOO NEAR"]

@@ -30,8 +30,12 @@ import pytest
 from core.engine.evasion import EVADE_RUN_M
 from flights import assert_same_flights, fly_scored
 from sim.scenario import PAPER_CALM, TANK_CIRCUIT
+from test_surge_failsafe_current import STUCK_IN_CURRENT
 
-SET_X_D = ((20.0, {"op": "set", "key": "x_d", "value": 4.0}),)
+def _set_x_d(x_d: float) -> tuple:
+    return ((20.0, {"op": "set", "key": "x_d", "value": x_d}),)
+
+
 STUCK = """
 [[faults]]
 kind = "thruster"
@@ -54,22 +58,36 @@ kind = "heartbeat_loss"
 start_s = 35.0
 duration_s = 30.0
 """
-#: name: (world, current m/s, its direction deg (NED, towards), the heartbeat lost, duration s)
+#: name: (world, x_d set at 20 s (4 m: backing off full astern, X stuck astern; 1.2 m: closing
+#: full ahead, X stuck ahead), current m/s, its direction deg (NED, towards), the heartbeat
+#: lost, duration s)
 FLIGHTS = {
-    "tank, 0.1 m/s towards the near corner": (TANK_CIRCUIT, 0.1, 0.0, False, 80.0),
-    "tank, calm": (TANK_CIRCUIT, 0.0, 0.0, False, 80.0),
-    "paper, 0.1 m/s onto the wall, heartbeat lost": (PAPER_CALM, 0.1, 0.0, True, 75.0),
+    "tank, 0.1 m/s towards the near corner": (TANK_CIRCUIT, 4.0, 0.1, 0.0, False, 80.0),
+    "tank, calm": (TANK_CIRCUIT, 4.0, 0.0, 0.0, False, 80.0),
+    "tank, stuck ahead, calm": (TANK_CIRCUIT, 1.2, 0.0, 0.0, False, 60.0),
+    "paper, 0.1 m/s onto the wall, heartbeat lost": (PAPER_CALM, 4.0, 0.1, 0.0, True, 75.0),
 }
 #: CI flies one path of each; the tick-by-tick twins (the same flights) are slow
 SLOW_TWINS = tuple(FLIGHTS)
+#: run 203's surge stuck ahead at 73.8 s in a calm sea (tests/test_surge_failsafe_current.py),
+#: 0.2 m/s onto the wall from 78 s, after the fault: the heading (+65 deg) found on the
+#: distance integrator's calm word closed on the wall, 9 contacts from ~115 s
+RISING_SEA = STUCK_IN_CURRENT.format(current=0.0, duration=110.0) + """
+[[faults]]
+kind = "current_surge"
+speed_mps = 0.2
+direction_deg = 0.0
+start_s = 78.0
+duration_s = 170.0
+"""
 
 
 def _flight(task: tuple) -> dict:
     name, how = task
-    world, speed, direction, hb, duration = FLIGHTS[name]
+    world, x_d, speed, direction, hb, duration = FLIGHTS[name]
     text = world + STUCK + (CURRENT.format(speed=speed, direction=direction) if speed else "") \
         + (HEARTBEAT_LOST if hb else "")
-    r = fly_scored(text, duration, how, SET_X_D)
+    r = fly_scored(text, duration, how, _set_x_d(x_d))
     eng = r.pop("engine")
     r["armed"] = bool(eng.link.armed)
     r["turns"] = [a for a in r["alerts"] if "turning back" in a[2]]
@@ -91,7 +109,7 @@ def flights():
     return _Flights()
 
 
-@pytest.mark.parametrize("name", [n for n in FLIGHTS if n.startswith("tank")])
+@pytest.mark.parametrize("name", [n for n in FLIGHTS if n.startswith("tank, ") and "ahead" not in n])
 def test_a_stuck_surge_in_the_tank_goes_to_and_fro_clear_of_every_wall(flights, name):
     r = flights[(name, "stretch")]
     assert r["contacts"] == 0, r["contacts"]
@@ -105,6 +123,18 @@ def test_a_stuck_surge_in_the_tank_goes_to_and_fro_clear_of_every_wall(flights, 
     assert all(f"kept within {EVADE_RUN_M:g} m" in txt for _, _, txt in r["turns"])
     assert not r["outranked"], r["outranked"]
     assert r["armed"] and not [m for m in r["modes"] if m[1] == "FAILSAFE"], r["modes"]
+
+
+def test_stuck_ahead_in_the_tank_the_side_wall_ahead_turns_the_run_back(flights):
+    r = flights[("tank, stuck ahead, calm", "stretch")]
+    # (closing on the wall full ahead for x_d 1.2 m, the fault is found 0.6 m from it: one
+    # contact before the evasion can turn, as on main)
+    assert r["contacts"] <= 1, r["contacts"]
+    (t_ev, _, why), = [m for m in r["modes"] if m[1] == "TOO NEAR" and "yawing to" in m[2]]
+    ahead = [a for a in r["turns"] if "another wall" in a[2] and "ahead of the run" in a[2]]
+    assert ahead and t_ev < ahead[0][0] < t_ev + 6.0, r["turns"]
+    t, x = r["t"], r["x"]   # the north wall, ahead of the run: never nearer than at the turn
+    assert x[t > t_ev].min() > 1.5, x[t > t_ev].min()
 
 
 def test_an_evasion_under_way_goes_on_through_a_heartbeat_loss(flights):
@@ -125,3 +155,13 @@ def test_an_evasion_under_way_goes_on_through_a_heartbeat_loss(flights):
 @pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.slow) for n in SLOW_TWINS])
 def test_the_flights_tick_by_tick_are_the_compiled_stretches(flights, name):
     assert_same_flights(flights[(name, "tick")], flights[(name, "stretch")])
+
+
+@pytest.mark.parametrize("how", ["stretch", pytest.param("tick", marks=pytest.mark.slow)])
+def test_a_sea_rising_after_a_stuck_ahead_fault_raises_the_evasions_heading(how):
+    r = fly_scored(RISING_SEA, 110.0, how)
+    assert r["contacts"] == 0 and r["closest_m"] > 0.8, (r["contacts"], r["closest_m"])
+    (t_ev, _, why), = [m for m in r["modes"] if m[1] == "TOO NEAR" and "yawing to" in m[2]]
+    assert 76.0 < t_ev < 77.5 and "yawing to +65 deg" in why, why
+    (t_w, _, warn), = [a for a in r["alerts"] if "still closing" in a[2]]
+    assert t_ev + 4.0 <= t_w < t_ev + 6.0 and warn.endswith("heading raised to +80 deg"), warn

@@ -267,6 +267,20 @@ class Evasion:
             closing = -distance_rate(psi, phi, theta, (u, v + lever_x * r, w))
         return self.surge_monitor.update(t, X, (u, v, w, 0.0, 0.0, r), closing)
 
+    def _evade_in_link_fault(self, est: Estimate) -> np.ndarray:
+        """The link fault's keep-clear on the sonar with a surge evasion under way
+        (core.engine.ladder ``keep_clear_through_link_fault``; ``ControlLaws._law_failsafe``
+        calls it): the evasion flown on, the surge monitor fed each tick as the evasion stage
+        feeds it (the ladder ends before that stage in this FAILSAFE); the surge responding
+        again ends the evasion (an info alert) and the keep-clear holds off the wall with
+        eqs. 7-8 from this tick."""
+        if self._watch_surge(self.t, est) == "recovered":
+            self.mode_state.evasion = None
+            self._alert("info", f"surge responding again: {self.surge_monitor.summary()}: the "
+                                f"link fault's keep-clear holds off the wall with eqs. 7-8")
+            return self._keep_clear_on_sonar(est)
+        return self._evade_control(est)
+
     def _evasion_fix(self, fix):
         """A fix during an evasion, refused when its wall's normal lies beyond the detector's
         ``max_jump_psi_deg`` of the estimate's at its capture: another wall's (the side wall
