@@ -360,7 +360,13 @@ _DVL_AGAINST_RUN, _DVL_AGAINST_T, _DVL_AGAINST_RATE, _DVL_REF_T, _DVL_REF_D = ra
 #: and the last one's yaw-rate error (rad/s)
 (_GY_AGAINST_RUN, _GY_AGAINST_T, _GY_AGAINST_RATE, _GY_REF_T, _GY_REF_D, _GSH_T, _GSH_RATE,
  _GSH_S, _GSH_REF_T, _GSH_REF_PSI, _GSH_REF_S, _GSH_REF_VAR, _GSH_AGREE, _GSH_ERR) = range(68, 82)
-_N_STATE = 82
+#: ... and its word on a steady bias (:meth:`WallEstimator._judge_gyro_bias`): the run of fixes
+#: whose psi innovation grew beyond 3 sigma the same way at any rate (signed), the capture
+#: time of the fix before its first (the run's start) and its growths summed (rad)
+_GYB_RUN, _GYB_T, _GYB_S = range(82, 85)
+#: (the end of the gyro verdict's figures: all 0 while it is trusted and none is under way)
+_GY_END = 85
+_N_STATE = 85
 #: the history's ring, a row a tick: its time, inputs (v1, r, phi, theta) and state (x, psi
 #: unwrapped, xdot), oldest at ``_HEAD``, ``_N`` rows
 _RT, _RV1X, _RV1Y, _RV1Z, _RR, _RPHI, _RTHETA, _RXX, _RPSI, _RXDOT = range(10)
@@ -850,6 +856,9 @@ GYRO_PLAUSIBLE, GYRO_NOT_FINITE, GYRO_BEYOND_RANGE, GYRO_AGAINST = 0, 1, 2, 3
 #: the vehicle turns at 0.5 rad/s), each at most :data:`DVL_JUDGED_SPAN_S` after the last judged
 #: fix; and the re-test's fixes in a row that agree again (the DVL's counts)
 GYRO_AGAINST_FIXES, GYRO_AGAINST_RAD_S, GYRO_RETAKE_FIXES = 2, 1.0, DVL_RETAKE_FIXES
+#: the sonar's word on a steady bias (:meth:`WallEstimator._judge_gyro_bias`): fixes in a row
+#: whose psi innovation grew beyond 3 sigma the same way, whatever the rate
+GYRO_BIAS_FIXES = 4
 
 
 @njit(cache=True)
@@ -984,7 +993,8 @@ DVL_RETEST_STATE = ("_dvl_sh_t", "_dvl_sh_rate", "_dvl_sh_s", "_dvl_sh_ref_t",
 GYRO_VERDICT_STATE = ("_gyro_against_run", "_gyro_against_t", "_gyro_against_rate",
                       "_gyro_ref_t", "_gyro_ref_d", "_gyro_sh_t", "_gyro_sh_rate", "_gyro_sh_s",
                       "_gyro_sh_ref_t", "_gyro_sh_ref_psi", "_gyro_sh_ref_s", "_gyro_sh_ref_var",
-                      "_gyro_sh_agree", "_gyro_sh_err")
+                      "_gyro_sh_agree", "_gyro_sh_err", "_gyro_bias_run", "_gyro_bias_t",
+                      "_gyro_bias_s")
 
 
 class WallEstimator:
@@ -1129,8 +1139,8 @@ class WallEstimator:
     # the sonar's word on the gyro and its re-test (_judge_gyro_by_fix, _retest_gyro)
     (_gyro_against_run, _gyro_against_t, _gyro_against_rate, _gyro_ref_t, _gyro_ref_d,
      _gyro_sh_t, _gyro_sh_rate, _gyro_sh_s, _gyro_sh_ref_t, _gyro_sh_ref_psi, _gyro_sh_ref_s,
-     _gyro_sh_ref_var, _gyro_sh_agree, _gyro_sh_err) = (_Figure(i) for i in range(_GY_AGAINST_RUN,
-                                                                                  _GSH_ERR + 1))
+     _gyro_sh_ref_var, _gyro_sh_agree, _gyro_sh_err, _gyro_bias_run, _gyro_bias_t,
+     _gyro_bias_s) = (_Figure(i) for i in range(_GY_AGAINST_RUN, _GY_END))
 
     def _get_lever_arm(self) -> tuple[float, float, float]:
         """Sonar position from CO in the body frame, m (x and y in :attr:`_st`)."""
@@ -1444,7 +1454,7 @@ class WallEstimator:
         samples, and start the history again at ``t`` as a new estimator would."""
         self._st[_HEAD], self._st[_N] = 0.0, 0.0
         self._st[_DVL_AGAINST_RUN:_SH_ERR + 1] = 0.0   # (the DVL trusted again)
-        self._st[_GY_AGAINST_RUN:_GSH_ERR + 1] = 0.0   # (and the gyro)
+        self._st[_GY_AGAINST_RUN:_GY_END] = 0.0   # (and the gyro)
         self._fix_t = -math.inf
         self._fix_var = (math.inf, math.inf)
         self.propagate(t)
@@ -1604,6 +1614,8 @@ class WallEstimator:
         if st[_GY_AGAINST_T] != 0.0:
             self._retest_gyro(tc, psi, var_psi, applied)
             return not disputed
+        if self._judge_gyro_bias(tc, dt, grew, disputed):   # (a bias the gate cannot hold)
+            return False
         if not (disputed and abs(grew) > GYRO_AGAINST_RAD_S * dt and st[_HAS_GYRO] != 0.0
                 and tc - st[_GYRO_T] <= st[_GYRO_TIMEOUT]):
             st[_GY_AGAINST_RUN] = 0.0
@@ -1613,8 +1625,37 @@ class WallEstimator:
         st[_GY_AGAINST_RUN] = run
         if abs(run) >= GYRO_AGAINST_FIXES:
             st[_GY_AGAINST_T], st[_GY_AGAINST_RATE] = tc, grew / dt
-            st[_GSH_T:_GSH_ERR + 1] = 0.0   # (the re-test begins on the next refused sample)
+            st[_GSH_T:_GY_END] = 0.0   # (the re-test begins on the next refused sample)
         return False
+
+    def _judge_gyro_bias(self, tc: float, dt: float, grew: float, disputed: bool) -> bool:
+        """The sonar's word on a steady gyro bias, at a fix captured at ``tc`` s whose psi
+        innovation grew by ``grew`` rad over the ``dt`` s since the last judged fix (``disputed``:
+        beyond 3 sigma, :meth:`_judge_gyro_by_fix`'s statistic), whatever the rate. A bias
+        turns the dead-reckoned psi away from the fixes' by the same amount every interval: once
+        that is beyond 3 sigma of the two fixes' psi, the innovation gate (chi2 9.21) refuses the
+        fixes on psi alone, so the fixes cannot correct it (the few the sonar's outranking takes
+        restart psi, and the next ones grow the same way again). :data:`GYRO_BIAS_FIXES` such
+        growths in a row the same way, the gyro fresh (a healthy gyro's fixes dispute psi one at
+        a time: a detector's outlier, whose next fix grows back the other way): the gyro
+        contradicts the sonar as :meth:`_judge_gyro_by_fix`'s verdict, its rate the run's growths
+        over its span (``_GYB_*``). Any other fix ends the run. Returns whether this fix's
+        verdict refused the gyro (nothing else changes unless it does)."""
+        st = self._st
+        if not (disputed and st[_HAS_GYRO] != 0.0 and tc - st[_GYRO_T] <= st[_GYRO_TIMEOUT]):
+            st[_GYB_RUN] = 0.0
+            return False
+        sg, run = (1.0 if grew > 0.0 else -1.0), st[_GYB_RUN]
+        if run * sg > 0.0:   # (the same way: the run goes on)
+            st[_GYB_RUN], st[_GYB_S] = run + sg, st[_GYB_S] + grew
+        else:
+            st[_GYB_RUN], st[_GYB_T], st[_GYB_S] = sg, tc - dt, grew
+        if abs(st[_GYB_RUN]) < GYRO_BIAS_FIXES:
+            return False
+        st[_GY_AGAINST_RUN], st[_GY_AGAINST_T] = st[_GYB_RUN], tc
+        st[_GY_AGAINST_RATE] = st[_GYB_S] / (tc - st[_GYB_T])
+        st[_GSH_T:_GY_END] = 0.0   # (the re-test begins on the next refused sample)
+        return True
 
     def _retest_gyro(self, tc: float, psi: float, var_psi: float, applied: bool) -> None:
         """The re-test of a gyro the sonar's verdict refuses (:meth:`_judge_gyro_by_fix`), at a
@@ -1651,7 +1692,7 @@ class WallEstimator:
                 f"rad/s off, within {GYRO_AGAINST_RAD_S:.2f}), refused since the sonar's "
                 f"verdict of {st[_GY_AGAINST_T]:.2f} s against it (a rate "
                 f"{st[_GY_AGAINST_RATE]:+.2f} rad/s off)")
-            st[_GY_AGAINST_RUN:_GSH_ERR + 1] = 0.0
+            st[_GY_AGAINST_RUN:_GY_END] = 0.0
             st[_GY_REF_T] = tc   # (the verdict judges again from this applied fix)
 
     def _judge_dvl_by_fix(self, tc: float, x: float, var_x: float, applied: bool,

@@ -113,7 +113,7 @@ def test_a_gyro_biased_by_rad_s_is_refused_by_the_sonars_fixes_and_the_dvl_is_no
     assert est.status == "no depth yet"   # (not "gyro stale": refused, psi on the fixes)
 
 
-@pytest.mark.parametrize("bias", [0.05, 0.2, 0.5, -0.5])
+@pytest.mark.parametrize("bias", [0.05, 0.1, -0.1])   # (0.2 and 0.5: test_gyro_bias.py)
 def test_a_small_bias_the_fixes_correct_is_not_judged(bias):
     fu = _fly_estimator(bias, 20.0)
     assert fu.gyro_contradicted_t is None and fu.gyro_refused == 0
@@ -121,7 +121,7 @@ def test_a_small_bias_the_fixes_correct_is_not_judged(bias):
 
 
 def test_a_sign_flipped_gyro_is_refused_once_the_vehicle_turns():
-    fu = _fly_estimator(0.0, 3.0, turn=0.1, scale=-1.0)   # (a 0.2 rad/s error: the fixes correct it)
+    fu = _fly_estimator(0.0, 3.0, turn=0.05, scale=-1.0)   # (a 0.1 rad/s error: the fixes correct it)
     assert fu.gyro_contradicted_t is None
     fu = _fly_estimator(0.0, 3.0, turn=0.6, scale=-1.0)   # (1.2 rad/s)
     assert fu.gyro_contradicted_t is not None
@@ -164,7 +164,8 @@ direction_deg = 0.0
 #: 1e308 rad/s
 FAULTS = {"flipped": lambda r: -r, "biased": lambda r: r + 3.0, "huge": lambda r: 1e308}
 FAULT_S = 10.0
-#: the flights, s: the verdict comes at 19 s (flipped: once the vehicle turns), 11 s (biased)
+#: the flights, s: the verdict comes at 15.5 s (flipped: once the vehicle turns, 4 fixes that
+#: cannot hold psi: WallEstimator._judge_gyro_bias), 11 s (biased)
 SECONDS = 30.0
 
 
@@ -246,8 +247,9 @@ def test_a_faulty_gyro_in_a_current_through_the_stretch_as_tick_by_tick(fault):
     for i, (a, b) in enumerate(zip(ref[0], got[0])):
         assert repr(a) == repr(b), f"tick {i} (t = {a[0]:.2f} s) differs"   # (NaN: repr)
     before, after = got[2].quiet_ticks   # (SERVOING's calm ticks flown compiled; the flipped
-    assert before > 300 and (after > 300 or fault != "flipped"), got[2].quiet_ticks   # gyro's
-    # samples taken by the compiled intake until the verdict; a refused one is the Python tick's)
+    assert before > 300 and (after > 200 or fault != "flipped"), got[2].quiet_ticks   # gyro's
+    # samples taken by the compiled intake until the verdict at 15.5 s; a refused one is the
+    # Python tick's)
 
 
 @pytest.mark.slow
