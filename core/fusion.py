@@ -46,7 +46,8 @@ re-tested on them, taken again once they agree (:meth:`WallEstimator._retest_dvl
 Gyro: a yaw rate is taken only within the gyros' rated range (:func:`gyro_plausible`,
 ``core.limits.YAW_RATE_MAX_RAD_S``). A gyro the sonar's fixes contradict (their change of psi
 against the integrated yaw rate: :meth:`WallEstimator._judge_gyro_by_fix`, the DVL's verdict's
-shape) is refused, psi then from the fixes alone, and re-tested on them over a turn
+shape; a steady bias the innovation gate cannot hold, on the fixes it refuses too:
+:meth:`WallEstimator._judge_gyro_bias`) is refused, psi then from the fixes alone, and re-tested on them over a turn
 (:meth:`WallEstimator._retest_gyro`); the DVL is not judged on a fix whose psi disputes the
 estimate's.
 
@@ -852,12 +853,20 @@ def intake_dvl(st, t: float, u: float, v: float, w: float, valid: bool) -> bool:
 GYRO_PLAUSIBLE, GYRO_NOT_FINITE, GYRO_BEYOND_RANGE, GYRO_AGAINST = 0, 1, 2, 3
 #: the sonar's word on the gyro (:meth:`WallEstimator._judge_gyro_by_fix`): fixes in a row whose
 #: psi contradicts the integrated yaw rate the same way, each by more than this yaw-rate error
-#: (rad/s: twice the largest bias the fixes alone correct, 0.5 rad/s; a sign-flipped gyro once
-#: the vehicle turns at 0.5 rad/s), each at most :data:`DVL_JUDGED_SPAN_S` after the last judged
-#: fix; and the re-test's fixes in a row that agree again (the DVL's counts)
+#: (rad/s: an error so large that two fixes are evidence enough: a sign-flipped gyro once the
+#: vehicle turns at 0.5 rad/s; a smaller one is :data:`GYRO_BIAS_FIXES`'s), each at most
+#: :data:`DVL_JUDGED_SPAN_S` after the last judged fix; and the re-test's fixes in a row that
+#: agree again (the DVL's counts)
 GYRO_AGAINST_FIXES, GYRO_AGAINST_RAD_S, GYRO_RETAKE_FIXES = 2, 1.0, DVL_RETAKE_FIXES
 #: the sonar's word on a steady bias (:meth:`WallEstimator._judge_gyro_bias`): fixes in a row
-#: whose psi innovation grew beyond 3 sigma the same way, whatever the rate
+#: whose psi innovation grew beyond 3 sigma the same way, whatever the rate. The fixes alone
+#: correct a bias only while the innovation gate takes them, i.e. while it turns psi by less
+#: than about 3 sigma of two fixes' psi between them: 0.15 rad/s at the paper's 2 Hz and 1 deg
+#: (measured in 0.1 m/s: 0.14 rad/s every fix taken, the heading held 10.8 deg off by the yaw
+#: loop's rate on the biased gyro, the estimate knowing it; 0.15 refused at 11.5 s, 0.16 and
+#: beyond at the 4th fix). Beyond that the gate refuses most fixes and the few the sonar's
+#: outranking takes do not hold psi (the heading settled ~115 deg per rad/s off, 0.5 rad/s
+#: reaching the tank's wall): these fixes are the evidence
 GYRO_BIAS_FIXES = 4
 
 
@@ -1597,7 +1606,8 @@ class WallEstimator:
         estimate's psi: the DVL is not judged on this fix (its distance rate is eq. 2's on
         that psi). Beyond :data:`GYRO_AGAINST_RAD_S` too, at most :data:`DVL_JUDGED_SPAN_S`
         after the last judged fix, the gyro fresh, :data:`GYRO_AGAINST_FIXES` times in a row
-        the same way: the gyro contradicts the sonar (a flipped sign, a bias of rad/s): from
+        the same way (or beyond 3 sigma alone :data:`GYRO_BIAS_FIXES` times:
+        :meth:`_judge_gyro_bias`): the gyro contradicts the sonar (a flipped sign, a bias): from
         then every gyro sample is refused (:func:`gyro_plausible`: the dead reckoning's yaw
         rate 0, psi from the fixes alone; its age grows, and the navigation watchdog's
         FAILSAFE keeps clear on the sonar) until the fixes re-test it and take it again
