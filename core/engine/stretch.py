@@ -803,7 +803,8 @@ class Stretch:
         n_alerts, last_alert = len(alerts), (alerts[-1] if alerts else None)
         accepted, rejected = self.fixes_accepted, self.fixes_rejected
         self.t = t   # (the tick's time: an alert's stamp)
-        self._process_frame(frames[0])
+        self.estimate = self.fusion._estimate()   # (the tick's, as Engine.tick's frame reads it
+        self._process_frame(frames[0])            # after its law: the sonar's outranking's)
         if (self.fixes_accepted == accepted + 1 and self.fixes_rejected == rejected
                 and len(alerts) == n_alerts and (alerts[-1] if alerts else None) is last_alert
                 and self._calm is calm and self.fusion._ring is kit[1]
