@@ -47,9 +47,9 @@ Gyro: a yaw rate is taken only within the gyros' rated range (:func:`gyro_plausi
 ``core.limits.YAW_RATE_MAX_RAD_S``). A gyro the sonar's fixes contradict (their change of psi
 against the integrated yaw rate: :meth:`WallEstimator._judge_gyro_by_fix`, the DVL's verdict's
 shape; a steady bias the innovation gate cannot hold, on the fixes it refuses too:
-:meth:`WallEstimator._judge_gyro_bias`) is refused, psi then from the fixes alone, and re-tested on them over a turn
-(:meth:`WallEstimator._retest_gyro`); the DVL is not judged on a fix whose psi disputes the
-estimate's.
+:meth:`WallEstimator._judge_gyro_bias`) is refused, psi then from the fixes alone, and
+re-tested on them over a turn (:meth:`WallEstimator._retest_gyro`); the DVL is not judged
+on a fix whose psi disputes the estimate's.
 
 Timing: every control tick :meth:`WallEstimator.propagate` integrates from the previous
 tick with the trapezoidal rule on the latest sensor values and keeps a short history of
