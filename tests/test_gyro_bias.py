@@ -112,8 +112,7 @@ RAMP, RAMP_SECONDS = 0.005, 50.0
 
 class _Watch:
     """``on_tick`` of a flight: each tick's time, the true clearance of the sonar's point, the
-    thrust and the mode (a stretch's ticks from its records); the bias stepped or ramped in
-    the simulator's gyro at each segment's end (``bias(t)``)."""
+    thrust and the mode (a stretch's ticks from its records)."""
 
     def __init__(self, sim) -> None:
         self.sim, self.t, self.clear, self.tau, self.modes = sim, [], [], [], []
