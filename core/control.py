@@ -221,7 +221,7 @@ def check_reach(x_d: float, range_m: float, source: str = "") -> float:
     is known from (``source``): a setpoint beyond what the sonar sees would send the vehicle
     away from the wall until it leaves the fan, then on dead reckoning (LOST WALL, TOO NEAR's
     back-off towards x_d) into whatever lies behind it. Returns x_d, m."""
-    reach = SONAR_REACH_FRACTION * range_m
+    reach = sonar_reach(range_m)
     if not x_d <= reach:
         whence = f", {source}" if source else ""
         raise ParameterError(f"x_d: {x_d:g} m is beyond the sonar's usable reach {reach:g} m "
@@ -268,18 +268,22 @@ nearest_wall_py = nearest_wall.py_func
 
 
 @njit(cache=True)
-def hold_off_distance(x_d: float, standoff_m: float, var_x: float) -> float:
+def hold_off_distance(x_d: float, standoff_m: float, var_x: float, reach_m: float) -> float:
     """The distance held off the last known wall on dead reckoning (LOST WALL, TOO NEAR with
-    no fresh fix, FAILSAFE "hold" / "surface"), m: ``max(x_d, standoff + LOST_HOLD_MARGIN_M
-    + STANDOFF_SIGMAS sigma_x)``, so that :func:`nearest_wall` stays beyond the standoff by
-    the margin as the uncertainty grows (with ``sigma_x`` growing 0.01 m/s,
-    :class:`core.fusion.WallEstimator`, the vehicle backs off 2 cm/s once it is beyond x_d);
-    at most the upper bound of ``x_d`` (30 m). Compiled for the engine's quiet tick
-    (core.engine.stretch); the engine's Python calls its ``py_func``
-    (:data:`hold_off_distance_py`)."""
+    no fresh fix, FAILSAFE "hold" / "surface", the FAILSAFE keeping clear on the sonar), m:
+    ``max(x_d, standoff + LOST_HOLD_MARGIN_M + STANDOFF_SIGMAS sigma_x)``, so that
+    :func:`nearest_wall` stays beyond the standoff by the margin as the uncertainty grows
+    (with ``sigma_x`` growing 0.01 m/s, :class:`core.fusion.WallEstimator`, the vehicle backs
+    off 2 cm/s once it is beyond x_d); at most ``reach_m``, the sonar's usable reach
+    (:func:`sonar_reach`: 0.9 of its range, at most x_d's 30 m bound), the rule x_d is held
+    to (:func:`check_reach`): backed off beyond it, the wall leaves the fan, the sonar cannot
+    give the fix that ends the hold, and the hold drives on dead reckoning for good (a
+    current then sets the vehicle where it will). Compiled for the engine's quiet tick
+    (core.engine.stretch, its ``K_REACH``); the engine's Python calls its ``py_func``
+    (:data:`hold_off_distance_py`, ``LostWall._hold_off_m``)."""
     sigma = math.sqrt(max(0.0, float(var_x))) if math.isfinite(var_x) else 0.0
     hold = max(float(x_d), float(standoff_m) + LOST_HOLD_MARGIN_M + STANDOFF_SIGMAS * sigma)
-    return min(hold, _X_D_MAX)
+    return min(hold, float(reach_m))
 
 
 #: :func:`hold_off_distance` as Python (the engine's lost-wall rules)
@@ -293,8 +297,17 @@ SETPOINT_BOUNDS: dict[str, tuple[float, float, str]] = {
     "z_d": (0.0, 100.0, "m"),
     "ydot_d": (-0.5, 0.5, "m/s"),      # within the vehicle's sway capability
 }
-#: the upper bound of x_d, m (:func:`hold_off_distance`'s, compiled: a number, not the dict)
+#: the upper bound of x_d, m (:func:`sonar_reach`'s)
 _X_D_MAX = SETPOINT_BOUNDS["x_d"][1]
+
+
+def sonar_reach(range_m: float) -> float:
+    """The sonar's usable reach, m: :data:`SONAR_REACH_FRACTION` of its range ``range_m`` (m;
+    ``inf``: not known), at most x_d's upper bound (30 m). The one bound on every distance
+    the engine asks of the wall: x_d (:func:`check_reach`), the hold-off distance
+    (:func:`hold_off_distance`), WALL END's hold off a wall across the way and the evasion's
+    clear distance (``Engine.reach_m``)."""
+    return min(_X_D_MAX, SONAR_REACH_FRACTION * range_m)
 
 
 @dataclass(frozen=True, slots=True)

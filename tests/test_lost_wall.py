@@ -173,9 +173,9 @@ def test_the_standoff_rule_judges_x_minus_two_sigma_and_the_hold_off_grows_with_
     assert STANDOFF_SIGMAS == 2.0
     assert nearest_wall(2.5, 0.25) == pytest.approx(1.5)          # 2.5 m - 2 x 0.5 m
     assert math.isnan(nearest_wall(2.5, math.inf)) and math.isnan(nearest_wall(math.nan, 0.1))
-    assert hold_off_distance(2.5, 1.0, 0.02 ** 2) == 2.5          # x_d while sigma is small
-    assert hold_off_distance(2.5, 1.0, 1.0) == pytest.approx(3.5)  # 1 + 0.5 + 2 x 1
-    assert hold_off_distance(2.5, 1.0, 1e6) == 30.0               # x_d's upper bound
+    assert hold_off_distance(2.5, 1.0, 0.02 ** 2, 30.0) == 2.5         # x_d while sigma is small
+    assert hold_off_distance(2.5, 1.0, 1.0, 30.0) == pytest.approx(3.5)  # 1 + 0.5 + 2 x 1
+    assert hold_off_distance(2.5, 1.0, 1e6, 30.0) == 30.0               # x_d's upper bound
 
 
 def test_a_faults_operator_rearm_is_not_spent_on_a_failsafe_that_begins_after_its_10_s():

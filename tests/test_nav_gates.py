@@ -34,17 +34,21 @@ CALM_CURRENT = parse_scenario(BUILTINS["paper-calm"] + "\n[current]\nspeed_mps =
                               "direction_deg = 0.0\n", "calm-current", "test")
 
 
-def fly(seconds: float, change=None, quiet: bool = False, sc=CALM_CURRENT, faults=None):
+def fly(seconds: float, change=None, quiet: bool = False, sc=CALM_CURRENT, faults=None,
+        config=None):
     """Fly ``sc`` at fix fidelity, seed 1, armed at 0 s, for ``seconds``; ``change(eng,
     samples)`` may alter a tick's samples. ``quiet``: the ticks without a sonar detection
     through the compiled quiet tick (``Engine.quiet_tick``, the stretch's), else every tick
     ``Engine.tick``. Returns the engine, the simulator, the closest sonar clearance (m), the
-    largest true depth error (m) and every tick's (mode, thrust)."""
+    largest true depth error (m) and every tick's (mode, thrust). ``config``: EngineConfig
+    fields replaced (a dict)."""
     from core.sample_rows import rows_of_samples
     if faults:
         from sim.faults import parse_faults
         sc = dataclasses.replace(sc, faults=parse_faults(list(faults), seconds))
     sim, link, cfg = build(sc, 1, "fix")
+    if config:
+        cfg = dataclasses.replace(cfg, **config)
     polled = Polled(link)
     eng = Engine(polled, cfg)
     assert eng.command({"op": "arm"})["ok"]

@@ -12,15 +12,19 @@ Fix fidelity, a 0.1 m/s current into the wall, per tick and through the compiled
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import pytest
 
-from core.control import SONAR_REACH_FRACTION
+from core.control import SONAR_REACH_FRACTION, hold_off_distance, sonar_reach
+from core.engine.evasion import _clear_distance
 from core.engine import Engine
 from core.modes import DISARMED, FAILSAFE, SERVOING
 from flights import Polled
 from sim.scenario import BUILTINS, ScenarioError, build, parse_scenario
 from test_nav_gates import CALM_CURRENT, fly
+
+CALM_CURRENT_TEXT = BUILTINS["paper-calm"] + "\n[current]\nspeed_mps = 0.1\ndirection_deg = 0.0\n"
 
 
 def _set(key, value):
@@ -112,3 +116,66 @@ def test_a_scenario_or_schedule_beyond_the_reach_is_refused_at_load():
                                             r"usable reach"):
         parse_scenario(text, "tank-xd25", "test")
     parse_scenario(BUILTINS["tank-circuit"] + "\n[[schedule]]\nt_s = 30.0\nx_d = 7.0\n", "tank-xd7", "test")
+
+
+# -- every distance the engine asks of the wall: the same reach (one rule: core.control.sonar_reach)
+
+def test_the_hold_off_distance_is_bounded_by_the_reach_not_x_ds_30m():
+    assert sonar_reach(8.0) == pytest.approx(7.2) and sonar_reach(math.inf) == 30.0
+    assert hold_off_distance(2.5, 1.0, 1e6, sonar_reach(8.0)) == pytest.approx(7.2)
+    assert hold_off_distance(7.2, 6.7, 0.0, sonar_reach(8.0)) == pytest.approx(7.2)   # 7.2, not 7.2 + 2 sigma
+    *_, eng = _engine()
+    assert eng.reach_m() == pytest.approx(7.2)
+
+
+#: paper-calm, 0.1 m/s into the wall, the 8 m sonar, x_d at the reach and a standoff whose
+#: hold-off (standoff + 0.5 m + 2 sigma_x) lies beyond it; the sonar silent from 30 s to 90 s
+FAR_HOLD = parse_scenario(CALM_CURRENT_TEXT.replace("x_d = 2.5", "x_d = 7.2"), "far-hold", "test")
+BLACKOUT = ({"kind": "sonar_blackout", "start_s": 30.0, "duration_s": 60.0},)
+
+
+def _far_hold(quiet):
+    changes = []
+
+    def note(eng, samples):   # the mode changes, as the tick before this one left them
+        if not changes or changes[-1][1] != eng.mode:
+            changes.append((eng.t, eng.mode, eng.mode_reason))
+        return samples
+    return (*fly(100.0, note, quiet=quiet, sc=FAR_HOLD, faults=BLACKOUT,
+                 config={"min_standoff_m": 6.7}), changes)
+
+
+@pytest.fixture(scope="module")
+def far_hold_flights():
+    return {quiet: _far_hold(quiet) for quiet in (False, True)}
+
+
+@pytest.mark.parametrize("quiet", [False, True])
+def test_a_hold_off_beyond_the_reach_keeps_the_wall_in_the_fan_in_a_current(far_hold_flights, quiet):
+    """Before: the hold-off grew 2 cm/s on dead reckoning past the 8 m range (8.2 m when the
+    sonar came back at 90 s, 10.2 m at 180 s): the wall never seen again, FAILSAFE on dead
+    reckoning for good. Now it holds 7.2 m, the reason names the reach, and the fixes after
+    the blackout keep it clear on the sonar (the latched navigation FAILSAFE)."""
+    eng, sim, closest, _, ticks, changes = far_hold_flights[quiet]
+    assert not sim.contacts and closest > 3.9
+    reasons = [r for _, m, r in changes if m == FAILSAFE]
+    assert reasons and "at 7.20 m (the sonar's reach; " in reasons[0], reasons
+    assert eng.mode == FAILSAFE and eng.fusion.fix_age(eng.t) < 1.0     # the wall seen again
+    assert abs(eng.estimate.x - 7.2) < 0.1 and eng.estimate.var_x < 0.05 ** 2, eng.estimate
+
+
+def test_the_far_hold_is_the_same_through_the_compiled_stretch(far_hold_flights):
+    assert far_hold_flights[False][4] == far_hold_flights[True][4]
+
+
+def test_wall_ends_hold_off_a_wall_across_and_the_evasions_clear_distance_within_the_reach():
+    *_, eng = _engine(wall_end_lookahead_m=15.0)
+    assert eng._cross_held_m() == pytest.approx(7.2)       # the look-ahead beyond the reach
+    *_, eng = _engine()
+    assert eng._cross_held_m() == 2.5                       # x_d beyond the look-ahead: x_d
+    *_, eng = _engine(FAR_HOLD, min_standoff_m=6.9)         # x_d 7.2
+    assert _clear_distance(eng) == pytest.approx(7.1)       # standoff + 0.2 (its band to 7.6): the floor
+    *_, eng = _engine(FAR_HOLD, min_standoff_m=6.0)
+    assert _clear_distance(eng) == pytest.approx(6.7)       # was 7.2: the band 6.7-7.2 within the reach
+    *_, eng = _engine()
+    assert _clear_distance(eng) == 2.5                      # x_d 2.5: as before

@@ -11,7 +11,7 @@ import numpy as np
 
 import math
 
-from core.control import check_reach, check_standoff
+from core.control import check_reach, check_standoff, sonar_reach
 from core.limits import PING360_RANGE
 from core.validate import ParameterError
 from core.jsonable import jsonable
@@ -264,6 +264,14 @@ class Commands:
         if self.sonar_beams:
             known.append((PING360_RANGE.hi, "a Ping360's rated range"))
         return min(known) if known else (math.inf, "")
+
+    def reach_m(self) -> float:
+        """The sonar's usable reach as the core knows it now, m
+        (:func:`core.control.sonar_reach` of :meth:`sonar_range`: 0.9 of the range, at most
+        30 m): the farthest distance off the wall any law asks (the hold-off distance, WALL
+        END's hold off a wall across the way, the evasion's clear distance), as x_d is held
+        to it when set."""
+        return sonar_reach(self.sonar_range()[0])
 
     def _steers_on_fixes(self) -> bool:
         """Whether the mode in force steers on the sonar's fixes, so that a detector change

@@ -181,8 +181,12 @@ def sea_current_mps(e, t: float) -> float:
 
 def _clear_distance(e) -> float:
     """The distance beyond which an evasion is clear of the wall, m: max(x_d, standoff +
-    0.2 m)."""
-    return max(e.follower.setpoint.x_d, e.config.min_standoff_m + TOO_NEAR_HYSTERESIS_M)
+    0.2 m), its hold band (:data:`EVADE_HOLD_BAND_M` beyond it) ending within the sonar's
+    reach (``Engine.reach_m``: held beyond it, the wall leaves the fan) while that leaves it
+    beyond standoff + 0.2 m."""
+    floor = e.config.min_standoff_m + TOO_NEAR_HYSTERESIS_M
+    clear = max(e.follower.setpoint.x_d, floor)
+    return min(clear, max(floor, e.reach_m() - EVADE_HOLD_BAND_M))
 
 
 def _evasion_clear(e, s: Situation) -> float | None:

@@ -625,7 +625,7 @@ def _link_fault_keep_clear_words(e, s: Situation) -> str | None:
     est = s.est
     return (f"keeping clear of the wall on the sonar while the autopilot's attitude arrives (a "
             f"fix {s.fix_age:.1f} s old puts it {est.x:.2f} m away): holding off it at "
-            f"{e._hold_off_m(est):.2f} m, neutral thrust if either goes")
+            f"{e._hold_off_said(est)}, neutral thrust if either goes")
 
 
 def link_takes_commands(link) -> bool:
@@ -930,10 +930,10 @@ def something_ahead_calm(e, s: Situation, calm: Calm) -> float | None:
 
 @guard
 def corner_to_hold(e, s: Situation) -> str | None:
-    """An inner corner within max(x_d, look-ahead) with ``corner_action`` "hold"."""
+    """An inner corner within max(x_d, look-ahead) (``Perception._cross_held_m``: within the
+    sonar's reach) with ``corner_action`` "hold"."""
     cfg, ln = e.config, e._corner
-    if ln is not None and cfg.corner_action == "hold" and \
-            ln.x <= max(e.follower.setpoint.x_d, cfg.wall_end_lookahead_m):
+    if ln is not None and cfg.corner_action == "hold" and ln.x <= e._cross_held_m():
         return f"inner corner {ln.x:.2f} m ahead: holding (corner_action hold)"
     return None
 

@@ -47,9 +47,21 @@ class LostWall:
 
     def _hold_off_m(self, est: Estimate) -> float:
         """The distance held off the last known wall on dead reckoning, m
-        (:func:`core.control.hold_off_distance`: x_d, or the standoff + 0.5 m + 2 sigma_x)."""
+        (:func:`core.control.hold_off_distance`: x_d, or the standoff + 0.5 m + 2 sigma_x; at
+        most the sonar's reach, :meth:`reach_m`)."""
         return hold_off_distance(self.follower.setpoint.x_d, self.config.min_standoff_m,
-                                 est.var_x)
+                                 est.var_x, self.reach_m())
+
+    def _hold_off_said(self, est: Estimate) -> str:
+        """:meth:`_hold_off_m` in a reason's words, naming the sonar's reach when it bounds
+        the distance (the operator sees why the vehicle holds nearer than the standoff rule
+        asks)."""
+        hold = self._hold_off_m(est)
+        asked = hold_off_distance(self.follower.setpoint.x_d, self.config.min_standoff_m,
+                                  est.var_x, math.inf)
+        if asked > hold:
+            return f"{hold:.2f} m (the sonar's reach; {asked:.2f} m would leave its fan)"
+        return f"{hold:.2f} m"
 
     def _station_keep_out(self) -> tuple[StationHold, str] | None:
         """A re-arm (``arm`` out of FAILSAFE) starts afresh, but not blind to a wall it still
@@ -135,7 +147,7 @@ def lost_wall_within_hold_off(e, s: Situation) -> str | None:
         return (f"action zero: the last known wall may be {near:.2f} m away (dead-reckoned "
                 f"{est.x:.2f} m - 2 sigma {est.x - near:.2f} m), nearer than "
                 f"{cfg.min_standoff_m + LOST_HOLD_MARGIN_M:g} m: holding off it on dead "
-                f"reckoning at {e._hold_off_m(est):.2f} m")
+                f"reckoning at {e._hold_off_said(est)}")
     return None
 
 
@@ -266,7 +278,7 @@ def dead_reckoned_within_standoff(e, s: Situation) -> str | None:
     return (f"no fix for {e.fusion.fix_age(s.t):.1f} s: the wall may be {near:.2f} m away "
             f"(dead-reckoned {est.x:.2f} m - 2 sigma {two_sigma:.2f} m), inside the standoff "
             f"{cfg.min_standoff_m:g} m: backing off on dead reckoning to "
-            f"{e._hold_off_m(est):.2f} m")
+            f"{e._hold_off_said(est)}")
 
 
 @quiet("dead_reckoned_within_standoff")

@@ -92,7 +92,7 @@ class Perception:
             self._corner = sighted
         # a wall across the way near its hold point keeps WALL END as a near end does: one
         # frame that misses the second line does not end the hold
-        held_at = max(self.follower.setpoint.x_d, look)
+        held_at = self._cross_held_m()
         if self._candidate is not None and self._candidate.x <= held_at + WALL_END_HYSTERESIS_M:
             clear = False
         self._note_clear(t, clear)
@@ -140,6 +140,15 @@ class Perception:
             return math.nan
         return self._situation_t - self._clear_since
 
+    def _cross_held_m(self) -> float:
+        """How far off a wall across the way (an inner corner ahead) WALL END holds and a
+        corner is turned, m: max(x_d, the look-ahead ``wall_end_lookahead_m``), the
+        look-ahead at most the sonar's reach (``Engine.reach_m``: x_d is held to it when set;
+        a look-ahead up to 20 m beyond it would back the station off until the wall across
+        left the fan)."""
+        x_d, look = self.follower.setpoint.x_d, self.config.wall_end_lookahead_m
+        return x_d if look <= x_d else max(x_d, min(look, self.reach_m()))
+
     def _corner_to_turn(self) -> WallLine | None:
         """The inner corner to turn now: its wall within max(x_d, lookahead), turning wanted
         (``corner_action`` "turn"; or WALL END with ``wall_end_action`` "turn"), armed and
@@ -149,7 +158,7 @@ class Perception:
             return None
         cfg = self.config
         wants = cfg.corner_action == "turn" or (self.mode == WALL_END and cfg.wall_end_action == "turn")
-        reach = max(self.follower.setpoint.x_d, cfg.wall_end_lookahead_m)
+        reach = self._cross_held_m()
         return ln if wants and ln.x <= reach else None
 
     def _revert_turn(self, fix: WallFix) -> bool:
@@ -210,7 +219,7 @@ class Perception:
             return None, None
         cross = self._candidate or self._corner
         if cross is not None:   # a wall across the way: hold it at the reach
-            return cross.x - max(self.follower.setpoint.x_d, self.config.wall_end_lookahead_m), "cross"
+            return cross.x - self._cross_held_m(), "cross"
         end = self._end_ahead
         if end is None:
             return None, None

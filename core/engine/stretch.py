@@ -147,7 +147,10 @@ K_NO_LOOK = K_HOLD_XD + 1
 #: :func:`fix_due_nb`; taken by the tick's intake); K_N_SONAR: the last intake's sonar
 #: detections (its KIND_SONAR rows and K_FIX_DUE), the tick's ``_tick_samples``' fifth
 K_FIX_DUE, K_N_SONAR = K_NO_LOOK + 1, K_NO_LOOK + 2
-K_SIZE = K_N_SONAR + 1
+#: K_REACH: the sonar's usable reach, m, the hold-off distance's bound (``Engine.reach_m``;
+#: made with the kit, for a law that holds off only: else inf)
+K_REACH = K_N_SONAR + 1
+K_SIZE = K_REACH + 1
 #: K_RESUME's values: go on after the health check; after the fix (the tick's end)
 _RESUME_HEALTH, _RESUME_FIX = 1.0, 2.0
 #: the loop-period ring's length (``_Stats.period``'s: its last ``n`` ticks)
@@ -327,7 +330,7 @@ def _quiet_after_health(st, mbuf, mst, mk, work, law, seg, ke, per, t, tau_out, 
         if not (st[_DR] != 0.0 and math.isfinite(x) and math.isfinite(psi)
                 and math.isfinite(z)):
             return BREAK_CALM
-        x_d = hold_off_distance(ke[K_XD], ke[K_STANDOFF], st[_VAR_X])
+        x_d = hold_off_distance(ke[K_XD], ke[K_STANDOFF], st[_VAR_X], ke[K_REACH])
         ke[K_HOLD_XD] = x_d
         seg_t = math.nan   # (a law with its own x_d: the journal takes the tick after it)
     thrust_on = ke[K_THRUST_ON] != 0.0
@@ -549,6 +552,7 @@ class Stretch:
         v[K_XD], v[K_PSID], v[K_YDOTD] = sp.x_d, sp.psi_d, law[0]
         v[K_ZD] = sp.z_d if law[4] is None else law[4]
         v[K_HOLD], v[K_STANDOFF] = (1.0 if law[3] else 0.0), self.config.min_standoff_m
+        v[K_REACH] = self.reach_m() if law[3] else math.inf
         v[K_NO_LOOK] = 0.0 if looks else 1.0
         v[K_DT], v[K_THRUST_ON] = self.config.period_s, 1.0
         v[K_GATE], v[K_RATE] = fu.depth_gate_m, fu.depth_rate_max_mps

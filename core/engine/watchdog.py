@@ -107,7 +107,7 @@ class Watchdog:
         """The words of a reason for keeping clear of the wall on the sonar (it can)."""
         est = s.est
         return (f"keeping clear of the wall on the sonar (a fix {s.fix_age:.1f} s old puts it "
-                f"{est.x:.2f} m away): holding off it at {self._hold_off_m(est):.2f} m, zero "
+                f"{est.x:.2f} m away): holding off it at {self._hold_off_said(est)}, zero "
                 f"thrust if the sonar goes too")
 
     def _link_problem(self, t: float) -> str | None:
