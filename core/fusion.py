@@ -850,6 +850,12 @@ GYRO_PLAUSIBLE, GYRO_NOT_FINITE, GYRO_BEYOND_RANGE, GYRO_AGAINST = 0, 1, 2, 3
 #: the vehicle turns at 0.5 rad/s), each at most :data:`DVL_JUDGED_SPAN_S` after the last judged
 #: fix; and the re-test's fixes in a row that agree again (the DVL's counts)
 GYRO_AGAINST_FIXES, GYRO_AGAINST_RAD_S, GYRO_RETAKE_FIXES = 2, 1.0, DVL_RETAKE_FIXES
+#: the autopilot's yaw's word on the gyro, a scanning sonar's (:meth:`WallEstimator.judge_gyro_by_attitude`):
+#: the window over which the integrated yaw rate is held against the attitude's change of yaw, s
+#: (the attitude's 0.5 deg of yaw noise: 0.02 rad/s over it, against GYRO_AGAINST_RAD_S)
+GYRO_ATT_WINDOW_S = 0.5
+#: ... and the attitude's yaw kept so long, s (psi set back at the verdict from the last fix's)
+GYRO_ATT_HISTORY_S = 5.0
 
 
 @njit(cache=True)
@@ -1077,6 +1083,12 @@ class WallEstimator:
         self._dvl_lost_t = None  # time of the first invalid sample after it
         self._gyro = None        # (GyroSample)
         self._att = None         # (AttitudeSample)
+        #: judge_gyro_by_attitude's window (None: none begun) and whose word refused the gyro
+        #: ("sonar": _judge_gyro_by_fix's; "attitude": judge_gyro_by_attitude's)
+        self._att_window = None
+        self._gyro_verdict_by = "sonar"
+        self._att_psi = 0.0      # (the attitude's yaw at the last tick psi turned with it)
+        self._att_hist = deque()  # ((t, the attitude's yaw) of the last GYRO_ATT_HISTORY_S)
         self._depth = None       # (DepthSample)
         self._fix_t = -math.inf
         self.fixes_applied = 0
@@ -1445,6 +1457,8 @@ class WallEstimator:
         self._st[_HEAD], self._st[_N] = 0.0, 0.0
         self._st[_DVL_AGAINST_RUN:_SH_ERR + 1] = 0.0   # (the DVL trusted again)
         self._st[_GY_AGAINST_RUN:_GSH_ERR + 1] = 0.0   # (and the gyro)
+        self._att_window, self._gyro_verdict_by = None, "sonar"
+        self._att_hist.clear()
         self._fix_t = -math.inf
         self._fix_var = (math.inf, math.inf)
         self.propagate(t)
@@ -1555,12 +1569,140 @@ class WallEstimator:
                 self._st[_GY_REF_D] = 0.0   # (psi judged from it as from an applied fix)
         return agrees
 
+    def judge_gyro_by_attitude(self, t: float) -> bool:
+        """The autopilot's yaw's word on the gyro, for a scanning sonar (``Scanning._scan_tick``
+        at every tick): a Ping360's sweeps cannot give :meth:`_judge_gyro_by_fix` its two fixes
+        in a row, for its sector is planned about the estimate's psi and a gyro that turns psi
+        away (a flipped sign, a bias of rad/s) turns the sector off the wall within a sweep or
+        two (bluerov2-wall in 0.1 m/s, the gyro flipped or +3 rad/s from 40 s: LOST WALL at
+        3-4 s, never judged, 35-54 contacts). The attitude's absolute yaw (the autopilot's
+        ATTITUDE, 20 Hz, 0.5 deg of noise; the yaw rate is its ``yawspeed``, a separate field)
+        is the evidence: over each :data:`GYRO_ATT_WINDOW_S` window, the yaw rate integrated
+        tick by tick (as the dead reckoning takes it) against the attitude's change of yaw;
+        beyond :data:`GYRO_AGAINST_RAD_S` (the fixes' verdict's bound) :data:`GYRO_AGAINST_FIXES`
+        windows in a row the same way, the gyro contradicts it and is refused as the fixes'
+        verdict refuses it (every sample, the re-test on the fixes, the next arm), the
+        estimate's psi set to what it was when the run of windows began turned by the
+        attitude's turn since (the estimate restarted at its last tick, its fix's age
+        untouched), and from then turned with the attitude's yaw tick by tick
+        (:meth:`_turn_with_attitude`). Nothing while the
+        attitude or the gyro is missing or stale, or the gyro already refused. Returns True
+        on the tick of the verdict."""
+        st = self._st
+        att, w = self._att, self._att_window
+        if st[_GY_AGAINST_T] != 0.0:
+            if self._gyro_verdict_by == "attitude" and att is not None and math.isfinite(att.psi):
+                self._turn_with_attitude(float(att.psi))
+            return False
+        if (att is None or not math.isfinite(att.psi) or st[_HAS_GYRO] == 0.0
+                or t - st[_GYRO_T] > st[_GYRO_TIMEOUT]):
+            self._att_window = None
+            return False
+        r = float(st[_GR])
+        psi_now = self._last_psi()
+        hist = self._att_hist   # (the attitude's yaw over the last GYRO_ATT_HISTORY_S)
+        if not hist or hist[-1][0] != att.t:
+            hist.append((float(att.t), float(att.psi)))
+            while hist[0][0] < att.t - GYRO_ATT_HISTORY_S:
+                hist.popleft()
+        if w is None:   # [the window's start: t, the attitude's yaw, the estimate's psi; the
+            # turn integrated; the last tick's t; the run (signed); the run's first window's
+            # attitude yaw and estimate's psi]
+            self._att_window = [t, float(att.psi), psi_now, 0.0, t, 0.0, 0.0, 0.0]
+            return False
+        w[3] += r * (t - w[4])
+        w[4] = t
+        dt = t - w[0]
+        if dt < GYRO_ATT_WINDOW_S:
+            return False
+        seen = math.remainder(float(att.psi) - w[1], _TWO_PI)
+        grew = math.remainder(w[3] - seen, _TWO_PI)
+        run, att0, psi0 = w[5], w[6], w[7]
+        if abs(grew) > GYRO_AGAINST_RAD_S * dt:
+            sg = 1.0 if grew > 0.0 else -1.0
+            run, att0, psi0 = (run + sg, att0, psi0) if run * sg > 0.0 else (sg, w[1], w[2])
+        else:
+            run = 0.0
+        self._att_window = [t, float(att.psi), psi_now, 0.0, t, run, att0, psi0]
+        if abs(run) < GYRO_AGAINST_FIXES:
+            return False
+        st[_GY_AGAINST_RUN], st[_GY_AGAINST_T], st[_GY_AGAINST_RATE] = run, t, grew / dt
+        st[_GSH_T:_GSH_ERR + 1] = 0.0   # (the re-test begins on the next refused sample)
+        self._gyro_verdict_by = "attitude"
+        self._att_window = None
+        self._att_psi = float(att.psi)
+        # psi as the last fix (or beam update) put it, turned as the attitude turned since (the
+        # gyro's turn since set aside); without the attitude then, as it was when the run of
+        # windows began
+        at_fix = self._psi_and_yaw_at_fix()
+        if at_fix is not None:
+            psi0, att0 = at_fix
+        target = psi0 + math.remainder(float(att.psi) - att0, _TWO_PI)
+        if math.isfinite(target) and math.isfinite(psi_now):
+            self._shift_psi(math.remainder(target - psi_now, _TWO_PI))
+        return True
+
+    def _psi_and_yaw_at_fix(self) -> tuple[float, float] | None:
+        """The estimate's psi at the last applied fix's capture (its ring row: the fix's own
+        psi) and the attitude's yaw then (its last sample at or before it), rad; None when
+        either is not kept."""
+        st, tf, hist = self._st, self._fix_t, self._att_hist
+        h, n = int(st[_HEAD]), int(st[_N])
+        if not (math.isfinite(tf) and hist and hist[0][0] <= tf) or n == 0:
+            return None
+        ring = self._ring[h:h + n]
+        k = int(np.searchsorted(ring[:, _RT], tf, side="right")) - 1
+        if k < 0:
+            return None
+        att0 = hist[0][1]
+        for ta, pa in hist:
+            if ta > tf:
+                break
+            att0 = pa
+        return float(ring[k, _RPSI]), att0
+
+    def _last_psi(self) -> float:
+        """The estimate's psi at its last tick, rad (unwrapped; NaN: no tick kept)."""
+        st = self._st
+        n = int(st[_N])
+        return float(self._ring[int(st[_HEAD]) + n - 1, _RPSI]) if n > 0 else math.nan
+
+    def _turn_with_attitude(self, psi_att: float) -> None:
+        """While the autopilot's yaw's verdict refuses the gyro (:meth:`judge_gyro_by_attitude`):
+        the estimate's psi turned with the attitude's yaw since the last tick (the dead
+        reckoning's yaw rate is 0 then), so that the Ping360's sector stays about the wall
+        between the sweeps' fixes (psi from the fixes alone left it where the last fix put it
+        while the vehicle turned: no sweep saw the wall again)."""
+        d = math.remainder(psi_att - self._att_psi, _TWO_PI)
+        self._att_psi = psi_att
+        if d != 0.0:
+            self._shift_psi(d)
+
+    def _shift_psi(self, d: float) -> None:
+        """The estimate's psi moved by ``d`` rad at its last tick (the estimate restarted
+        there: nothing re-integrated, the fix's age untouched; the next propagate carries it)."""
+        st = self._st
+        h, n = int(st[_HEAD]), int(st[_N])
+        if n > 0:
+            last = self._ring[h + n - 1]
+            restart_at_fix(float(last[_RT]), float(last[_RXX]), float(last[_RPSI]) + d,
+                           st, self._ring)
+
     def gyro_verdict_words(self) -> str:
-        """The sonar's verdict on the gyro in force (:meth:`_judge_gyro_by_fix`) in words
-        ("" while it is trusted)."""
+        """The sonar's verdict on the gyro in force (:meth:`_judge_gyro_by_fix`), or the
+        autopilot's yaw's (:meth:`judge_gyro_by_attitude`), in words ("" while it is
+        trusted)."""
         st = self._st
         if st[_GY_AGAINST_T] == 0.0:
             return ""
+        if self._gyro_verdict_by == "attitude":
+            return (f"the autopilot's yaw contradicts the gyro since {st[_GY_AGAINST_T]:.2f} s "
+                    f"({abs(st[_GY_AGAINST_RUN]):.0f} windows of {GYRO_ATT_WINDOW_S:g} s in a "
+                    f"row turned {'less' if st[_GY_AGAINST_RUN] > 0 else 'more'} than the "
+                    f"integrated yaw rate, a yaw rate {st[_GY_AGAINST_RATE]:+.2f} rad/s off): "
+                    f"every sample refused, psi from the sonar's fixes alone, until "
+                    f"{GYRO_RETAKE_FIXES} fixes in a row over a turn agree with it again or the "
+                    f"next arm")
         return (f"the sonar contradicts the gyro since {st[_GY_AGAINST_T]:.2f} s "
                 f"({abs(st[_GY_AGAINST_RUN]):.0f} fixes in a row turned the wall "
                 f"{'less' if st[_GY_AGAINST_RUN] > 0 else 'more'} than the integrated yaw "
@@ -1614,6 +1756,7 @@ class WallEstimator:
         if abs(run) >= GYRO_AGAINST_FIXES:
             st[_GY_AGAINST_T], st[_GY_AGAINST_RATE] = tc, grew / dt
             st[_GSH_T:_GSH_ERR + 1] = 0.0   # (the re-test begins on the next refused sample)
+            self._gyro_verdict_by = "sonar"
         return False
 
     def _retest_gyro(self, tc: float, psi: float, var_psi: float, applied: bool) -> None:

@@ -821,7 +821,11 @@ def wall_lost(e, s: Situation) -> str | None:
         return None
     age, cfg = s.fix_age, e.config
     if not age > cfg.lost_wall_timeout_s:
-        return f"estimate invalid: {getattr(s.est, 'status', 'invalid')}"
+        status = getattr(s.est, 'status', 'invalid')
+        dev = "gyro" if status.startswith("gyro stale") else (
+            "dvl" if status.startswith("DVL stale") else None)
+        # (a device stale for its samples refused: the refusal named at once)
+        return f"estimate invalid: {status}" + (e._stale_because(dev) if dev else "")
     fix = e.last_fix
     if fix is not None and contradicts(e, fix):   # the sonar sees a wall: the estimate is wrong
         return (f"no accepted fix for {age:.1f} s: the estimate disagrees with the sonar (the "

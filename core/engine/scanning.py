@@ -123,6 +123,10 @@ class Scanning:
         poses before are those of its first update)."""
         if self.frame_id and self.sonar_beams == len(beams) and beams:
             self.odometry = Odometry()   # the first beams after an imaging sonar's frames
+        if self.sonar_beams and self.fusion.judge_gyro_by_attitude(t):
+            # the autopilot's yaw's word on the gyro (the sweeps cannot give the fixes' one)
+            self._alert("warning", f"gyro refused: {self.fusion.gyro_verdict_words()}; psi "
+                                   f"turned with the autopilot's yaw until the next fix")
         est = self.estimate
         if est is not None:
             self.odometry.update(t, est.u, est.v, est.r)
