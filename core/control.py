@@ -95,7 +95,8 @@ INTEGRAL_LIMIT_FRACTION = 0.25
 #: waves alone integrates to the bit as it did (check4). 10 s: the paper's waves (1.5 s)
 #: swing the error by up to 0.37 m/s, a 300 s run's low-pass stays within 0.031 m/s (calm:
 #: 0.022; with 5 s, 0.049: too near the band).
-ALONG_WALL_STEADY_S = 10.0
+ALONG_WALL_STEADY_S = 30.0
+ALONG_WALL_GATE_MPS = 0.025
 #: ... and the along-wall integral force is clipped to this fraction of the sway limit, not
 #: INTEGRAL_LIMIT_FRACTION: holding the paper's 0.025 m/s against a 0.2 m/s current takes
 #: ~8 N of the 20 N (the damping of 0.175-0.225 m/s through the water; 5 N held the vehicle
@@ -776,7 +777,7 @@ def integral_action(I: np.ndarray, fi: np.ndarray, sat: np.ndarray, steady: np.n
         inside = abs(e) < band
         if k == 1 and axes[k] and dt > 0.0 and math.isfinite(e):
             steady[0] += (e - steady[0]) * (dt / (ALONG_WALL_STEADY_S + dt))
-            inside = inside or abs(steady[0]) >= band   # a current along the wall: no band
+            inside = inside or abs(steady[0]) >= ALONG_WALL_GATE_MPS   # a current along the wall: no band
         if axes[k] and dt > 0.0 and inside and not sat[k]:
             I[k] += e * dt
         frac = ALONG_WALL_LIMIT_FRACTION if k == 1 else INTEGRAL_LIMIT_FRACTION

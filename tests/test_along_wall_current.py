@@ -168,3 +168,79 @@ def test_a_corner_in_a_current_along_the_wall_is_turned_without_contact(corner_f
     assert FAILSAFE not in modes
     if current > 0:   # carried towards the corner: both corners of the first 150 s turned
         assert got["corners_turned"] == 2, got["mode_changes"]
+
+
+# -- campaign run #841: waves that swing the error, a current along the wall ----------------
+#: `sonarservo campaign paper-waves --runs 1000 --duration 300 --fidelity fix` run 841 (seed
+#: 935836933; its DVL fault at 176 s left out): waves 0.28 m / 2.0 s swing the along-wall error
+#: by +-0.08 m/s about a mean of +0.03, 0.096 m/s of current at 116.8 deg. The band's rule
+#: integrates only the ticks within +-0.05 m/s (the integrator stalls with the mean off) and
+#: the 10 s low-pass (0.030-0.034) stayed below the old gate, the band itself: SERVOING ran at
+#: 0.0575 m/s against 0.025 asked. With the 30 s low-pass and its 0.025 m/s gate
+#: (core.control ``ALONG_WALL_GATE_MPS``): 0.0355 m/s from 60 s (paper-waves' 30 s low-pass
+#: peaks 0.010-0.015 m/s, below the gate: check4 the same).
+RUN_841 = """
+[run]
+duration_s = 150.0
+seed = 935836933
+settle_s = 40.0
+[setpoint]
+x_d = 2.5
+psi_d_deg = 0.0
+z_d = 0.75
+ydot_d = 0.025
+[gains]
+kx = 0.7
+kz = 0.5
+kpsi = 0.35
+ku = 20.0
+kv = 10.0
+kw = 20.0
+kr = 4.0
+ki_x = 2.0
+ki_y = 2.0
+ki_z = 3.0
+[initial]
+x = 3.3762
+psi_deg = 17.1244
+z = 0.6601
+[model]
+error = 0.0117
+[sonar]
+rate_hz = 2.0
+[waves]
+height_m = 0.2762
+period_s = 2.032
+direction_deg = -21.87
+reflection = 0.6896
+[current]
+speed_mps = 0.0956
+direction_deg = 116.8301
+"""
+
+
+def _fly_841(quiet: bool):
+    sim, link, cfg = build(parse_scenario(RUN_841, "campaign-841", "tests"), None, "fix")
+    polled = Polled(link)
+    eng = Engine(polled, cfg)
+    assert eng.command({"op": "arm"})["ok"]
+    wall, rows, modes, speeds = sim.world.walls[0], np.zeros((16, 8)), [], []
+    for _ in range(int(round(150.0 / cfg.period_s))):
+        link.advance(cfg.period_s)
+        if quiet:
+            rows, _ = quiet_step(eng, polled, rows)
+        else:
+            eng.tick()
+        modes.append(eng.mode)
+        speeds.append(true_wall_state(sim.eta, sim.nu, wall)[3])
+    return modes, np.array(speeds), eng
+
+
+def test_campaign_841s_along_wall_speed_in_waves_and_a_current_both_paths():
+    modes, speeds, eng = _fly_841(True)
+    k60 = int(round(60.0 / eng.config.period_s))
+    assert all(m == SERVOING for m in modes[k60:]), sorted(set(modes[k60:]))
+    mean = float(speeds[k60:].mean())
+    assert abs(mean - 0.025) < 0.015, mean   # (was 0.0575: 0.0325 off)
+    ref_modes, ref_speeds, _ = _fly_841(False)
+    assert ref_modes == modes and np.array_equal(ref_speeds, speeds)

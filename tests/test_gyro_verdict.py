@@ -254,3 +254,15 @@ def test_a_faulty_gyro_in_a_current_through_the_stretch_as_tick_by_tick(fault):
 @pytest.mark.parametrize("fault", ["flipped", "biased"])
 def test_a_faulty_gyro_in_a_current_keeps_clear_for_160_s(fault):
     assert_gyro_judged(*flight(fault, False, 160.0), fault)
+
+
+@pytest.mark.parametrize("quiet", [False, True])
+def test_a_gyro_refused_for_its_range_is_named_at_once_in_lost_wall(quiet):
+    """Every sample 1e308 rad/s from 10 s: the estimate's gyro goes stale at 10.5 s (LOST
+    WALL, 0.5 s before the navigation FAILSAFE): its reason names the samples' refusal at
+    once, not a bare "gyro stale"."""
+    records = flight("huge", quiet, SECONDS)[0]
+    lost = [r for r in records if r[1] == "LOST WALL"]
+    assert lost and lost[0][2].startswith("estimate invalid: gyro stale 0.5 s, its samples "
+                                          "refused: gyro sample +1e+308 rad/s refused: beyond "
+                                          "the gyros' rated"), lost[:1]

@@ -1,0 +1,84 @@
+"""A scanning sonar's gyro judged by the autopilot's yaw (core.fusion
+``WallEstimator.judge_gyro_by_attitude``, called each tick by ``Scanning._scan_tick``).
+
+The fixes' verdict (``_judge_gyro_by_fix``, test_gyro_verdict.py) needs two fixes in a row;
+a Ping360's sector is planned about the estimate's psi, so a gyro that turns psi away (its
+sign flipped, 3 rad/s added) turned the sector off the wall within a sweep or two and no fix
+ever judged it: bluerov2-wall in a 0.1 m/s current into the wall, the fault from 40 s: LOST
+WALL 3-4 s later, FAILSAFE "wall lost for 30 s", 35-54 contact ticks (closest 0.00-0.13 m),
+with either fit ("deskew", "beam"). Now the attitude's absolute yaw judges the integrated
+yaw rate over 0.5 s windows; the gyro is refused as the fixes' verdict refuses it, psi set
+back to the last fix's turned by the attitude since, then turned with the attitude tick by
+tick; the navigation FAILSAFE keeps clear on the sonar's sweeps: no contact.
+
+Image fidelity (the Ping360's beams are rendered), tick by tick: a scanning sonar's run
+never goes through the compiled stretch (its beams come every tick), so there is no second
+path to compare. The fault from 30 s (SERVOING since 1 s, settled), 45 s flights.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from core.engine import Engine
+from core.messages import GyroSample
+from core.modes import FAILSAFE
+from sim.scenario import BUILTINS, build, parse_scenario
+from sim.truth import followed_wall, true_wall_state_and_sonar
+
+FAULTS = {"flipped": lambda r: -r, "biased": lambda r: r + 3.0}
+FAULT_S, SECONDS = 30.0, 45.0
+
+
+class _Faulty:
+    """The link, its gyro samples from ``t0`` on as ``f`` makes them."""
+
+    def __init__(self, link, t0: float, f) -> None:
+        self.__dict__.update(_l=link, t0=t0, f=f)
+
+    def __getattr__(self, name):
+        return getattr(self._l, name)
+
+    def poll(self):
+        return [dataclasses.replace(s, r=self.f(s.r)) if type(s) is GyroSample and s.t >= self.t0
+                else s for s in self._l.poll()]
+
+
+def fly(fault: str | None, fit: str):
+    text = (BUILTINS["bluerov2-wall"] + "\n[current]\nspeed_mps = 0.1\ndirection_deg = 0.0\n"
+            + f'\n[scan]\nfix = "{fit}"\n')
+    sim, link, cfg = build(parse_scenario(text, f"bluerov2-wall-gyro-{fit}", "test"), None, "image")
+    eng = Engine(_Faulty(link, FAULT_S, FAULTS[fault]) if fault else link, cfg)
+    assert eng.command({"op": "arm"})["ok"]
+    records, closest = [], math.inf
+    for _ in range(int(round(SECONDS / cfg.period_s))):
+        link.advance(cfg.period_s)
+        eng.tick()
+        records.append((eng.t, eng.mode, eng.mode_reason))
+        *_, p = true_wall_state_and_sonar(sim.eta, sim.nu, followed_wall(sim.world, sim.eta))
+        closest = min(closest, sim.world.clearance(np.asarray(p)))
+    return records, closest, eng, sim
+
+
+@pytest.mark.parametrize("fit", ["deskew", "beam"])
+@pytest.mark.parametrize("fault", ["flipped", "biased"])
+def test_a_faulty_gyro_with_a_scanning_sonar_is_refused_by_the_attitude_in_a_current(fault, fit):
+    records, closest, eng, sim = fly(fault, fit)
+    fu = eng.fusion
+    assert fu.gyro_contradicted_t is not None and FAULT_S < fu.gyro_contradicted_t < FAULT_S + 5.0
+    assert "the autopilot's yaw contradicts the gyro" in fu.gyro_verdict_words()
+    assert any(a["text"].startswith("gyro refused: the autopilot's yaw") for a in eng.alerts)
+    fs = [r for r in records if r[1] == FAILSAFE]
+    assert fs and "its samples refused: the autopilot's yaw contradicts the gyro" in fs[0][2], fs[:1]
+    assert not sim.contacts and closest > 0.8, (len(sim.contacts), closest)
+    assert "keeping clear of the wall on the sonar" in eng.mode_reason or any(
+        "keeping clear of the wall on the sonar" in r[2] for r in fs), eng.mode_reason
+
+
+def test_a_healthy_gyro_with_a_scanning_sonar_is_never_judged():
+    records, closest, eng, sim = fly(None, "deskew")
+    assert eng.fusion.gyro_contradicted_t is None and eng.fusion.gyro_refused == 0
+    assert {r[1] for r in records[100:]} == {"SERVOING"} and closest > 1.2
