@@ -87,15 +87,21 @@ INTEGRAL_LIMIT_FRACTION = 0.25
 #: along the wall (eq. 8's feed-forward damps the ground speed, the water moves: the sway
 #: loop leaves ``Yv c / (kv + Yv)`` ~ 0.6 c, 0.06 m/s in 0.1 m/s, beyond the band for good:
 #: campaign #841 ran at 0.09 m/s against 0.025 asked). So the along-wall error's low-pass
-#: over this time constant, s, is the evidence of a current: while it is beyond the band the
-#: speed integrator runs on the whole error, conditional on saturation alone (the
-#: integrator's own time constant then takes the error back within the band, where the band
-#: would have let it run anyway; a current that stops is unwound at the error's own rate).
-#: Without that evidence the rule is the band's alone, so that a run in calm water or in
-#: waves alone integrates to the bit as it did (check4). 10 s: the paper's waves (1.5 s)
-#: swing the error by up to 0.37 m/s, a 300 s run's low-pass stays within 0.031 m/s (calm:
-#: 0.022; with 5 s, 0.049: too near the band).
+#: over this time constant, s, is the evidence of a current: while it is beyond
+#: :data:`ALONG_WALL_GATE_MPS` the speed integrator runs on the whole error, conditional on
+#: saturation alone (the integrator's own time constant then takes the error back within the
+#: band, where the band would have let it run anyway; a current that stops is unwound at the
+#: error's own rate). Without that evidence the rule is the band's alone, so that a run in
+#: calm water or in waves alone integrates to the bit as it did (check4). 30 s (session 19;
+#: 10 s before): the paper's waves (1.5 s) swing the error by up to 0.37 m/s, a 300 s run's
+#: 30 s low-pass peaks at 0.010-0.015 m/s (seeds 1-3; the 10 s one's 0.028-0.035).
 ALONG_WALL_STEADY_S = 30.0
+#: ... the gate on that low-pass, m/s (session 18's was the band's 0.05): waves that swing the
+#: error beyond the band leave the band's rule integrating only the ticks inside it, which
+#: stalls the integrator with the mean error off ("band unevenly"); campaign #841 (waves
+#: 0.28 m / 2.0 s, 0.096 m/s of current along the wall): its 10 s low-pass 0.030-0.034 under the
+#: 0.05 gate, SERVOING at 0.0575 m/s against 0.025; with 30 s and 0.025, 0.0355 m/s (the
+#: low-pass then hovers about the gate, the band's rule between). 1.7 x paper-waves' peaks.
 ALONG_WALL_GATE_MPS = 0.025
 #: ... and the along-wall integral force is clipped to this fraction of the sway limit, not
 #: INTEGRAL_LIMIT_FRACTION: holding the paper's 0.025 m/s against a 0.2 m/s current takes
@@ -742,7 +748,7 @@ def integral_action(I: np.ndarray, fi: np.ndarray, sat: np.ndarray, steady: np.n
     is clipped to ``+-INTEGRAL_LIMIT_FRACTION tau_max[k] / ki[k]`` and ``fi[k] = ki[k] I[k]``.
     The along-wall speed (k = 1) also keeps the low-pass of its error, ``steady[0]`` (time
     constant :data:`ALONG_WALL_STEADY_S`, on every tick its axis integrates, a finite
-    error); while that is beyond the band (a current along the wall: the comment of
+    error); while that is beyond :data:`ALONG_WALL_GATE_MPS` (a current along the wall: the comment of
     :data:`ALONG_WALL_STEADY_S`) its integrator runs on any error, its axis not saturated;
     its clamp is :data:`ALONG_WALL_LIMIT_FRACTION`'s.
 
