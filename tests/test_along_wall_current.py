@@ -179,48 +179,15 @@ def test_a_corner_in_a_current_along_the_wall_is_turned_without_contact(corner_f
 #: 0.0575 m/s against 0.025 asked. With the 30 s low-pass and its 0.025 m/s gate
 #: (core.control ``ALONG_WALL_GATE_MPS``): 0.0355 m/s from 60 s (paper-waves' 30 s low-pass
 #: peaks 0.010-0.015 m/s, below the gate: check4 the same).
-RUN_841 = """
-[run]
-duration_s = 150.0
-seed = 935836933
-settle_s = 40.0
-[setpoint]
-x_d = 2.5
-psi_d_deg = 0.0
-z_d = 0.75
-ydot_d = 0.025
-[gains]
-kx = 0.7
-kz = 0.5
-kpsi = 0.35
-ku = 20.0
-kv = 10.0
-kw = 20.0
-kr = 4.0
-ki_x = 2.0
-ki_y = 2.0
-ki_z = 3.0
-[initial]
-x = 3.3762
-psi_deg = 17.1244
-z = 0.6601
-[model]
-error = 0.0117
-[sonar]
-rate_hz = 2.0
-[waves]
-height_m = 0.2762
-period_s = 2.032
-direction_deg = -21.87
-reflection = 0.6896
-[current]
-speed_mps = 0.0956
-direction_deg = 116.8301
-"""
+def _run_841_text() -> str:
+    """Campaign run 841's scenario as the campaign makes it, 150 s, its fault left out."""
+    from sim.experiments.campaign import _base_text, run_text
+    text = run_text(_base_text("paper-waves"), "paper-waves", 0, 841, 150.0, 0.5, 0.1)
+    return text.split("[[faults]]")[0]
 
 
 def _fly_841(quiet: bool):
-    sim, link, cfg = build(parse_scenario(RUN_841, "campaign-841", "tests"), None, "fix")
+    sim, link, cfg = build(parse_scenario(_run_841_text(), "campaign-841", "tests"), None, "fix")
     polled = Polled(link)
     eng = Engine(polled, cfg)
     assert eng.command({"op": "arm"})["ok"]

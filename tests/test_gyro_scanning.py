@@ -17,34 +17,18 @@ path to compare. The fault from 30 s (SERVOING since 1 s, settled), 45 s flights
 """
 from __future__ import annotations
 
-import dataclasses
 import math
 
 import numpy as np
 import pytest
 
 from core.engine import Engine
-from core.messages import GyroSample
 from core.modes import FAILSAFE
 from sim.scenario import BUILTINS, build, parse_scenario
 from sim.truth import followed_wall, true_wall_state_and_sonar
+from test_gyro_verdict import FAULTS, _Faulty
 
-FAULTS = {"flipped": lambda r: -r, "biased": lambda r: r + 3.0}
 FAULT_S, SECONDS = 30.0, 45.0
-
-
-class _Faulty:
-    """The link, its gyro samples from ``t0`` on as ``f`` makes them."""
-
-    def __init__(self, link, t0: float, f) -> None:
-        self.__dict__.update(_l=link, t0=t0, f=f)
-
-    def __getattr__(self, name):
-        return getattr(self._l, name)
-
-    def poll(self):
-        return [dataclasses.replace(s, r=self.f(s.r)) if type(s) is GyroSample and s.t >= self.t0
-                else s for s in self._l.poll()]
 
 
 def fly(fault: str | None, fit: str):
