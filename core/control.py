@@ -87,15 +87,22 @@ INTEGRAL_LIMIT_FRACTION = 0.25
 #: along the wall (eq. 8's feed-forward damps the ground speed, the water moves: the sway
 #: loop leaves ``Yv c / (kv + Yv)`` ~ 0.6 c, 0.06 m/s in 0.1 m/s, beyond the band for good:
 #: campaign #841 ran at 0.09 m/s against 0.025 asked). So the along-wall error's low-pass
-#: over this time constant, s, is the evidence of a current: while it is beyond the band the
-#: speed integrator runs on the whole error, conditional on saturation alone (the
-#: integrator's own time constant then takes the error back within the band, where the band
-#: would have let it run anyway; a current that stops is unwound at the error's own rate).
-#: Without that evidence the rule is the band's alone, so that a run in calm water or in
-#: waves alone integrates to the bit as it did (check4). 10 s: the paper's waves (1.5 s)
-#: swing the error by up to 0.37 m/s, a 300 s run's low-pass stays within 0.031 m/s (calm:
-#: 0.022; with 5 s, 0.049: too near the band).
-ALONG_WALL_STEADY_S = 10.0
+#: over this time constant, s, is the evidence of a current: while it is beyond
+#: :data:`ALONG_WALL_GATE_MPS` the speed integrator runs on the whole error, conditional on
+#: saturation alone (the integrator's own time constant then takes the error back within the
+#: band, where the band would have let it run anyway; a current that stops is unwound at the
+#: error's own rate). Without that evidence the rule is the band's alone, so that a run in
+#: calm water or in waves alone integrates to the bit as it did (check4). 30 s (session 19;
+#: 10 s before): the paper's waves (1.5 s) swing the error by up to 0.37 m/s, a 300 s run's
+#: 30 s low-pass peaks at 0.010-0.015 m/s (seeds 1-3; the 10 s one's 0.028-0.035).
+ALONG_WALL_STEADY_S = 30.0
+#: ... the gate on that low-pass, m/s (session 18's was the band's 0.05): waves that swing the
+#: error beyond the band leave the band's rule integrating only the ticks inside it, which
+#: stalls the integrator with the mean error off ("band unevenly"); campaign #841 (waves
+#: 0.28 m / 2.0 s, 0.096 m/s of current along the wall): its 10 s low-pass 0.030-0.034 under the
+#: 0.05 gate, SERVOING at 0.0575 m/s against 0.025; with 30 s and 0.025, 0.0355 m/s (the
+#: low-pass then hovers about the gate, the band's rule between). 1.7 x paper-waves' peaks.
+ALONG_WALL_GATE_MPS = 0.025
 #: ... and the along-wall integral force is clipped to this fraction of the sway limit, not
 #: INTEGRAL_LIMIT_FRACTION: holding the paper's 0.025 m/s against a 0.2 m/s current takes
 #: ~8 N of the 20 N (the damping of 0.175-0.225 m/s through the water; 5 N held the vehicle
@@ -221,7 +228,7 @@ def check_reach(x_d: float, range_m: float, source: str = "") -> float:
     is known from (``source``): a setpoint beyond what the sonar sees would send the vehicle
     away from the wall until it leaves the fan, then on dead reckoning (LOST WALL, TOO NEAR's
     back-off towards x_d) into whatever lies behind it. Returns x_d, m."""
-    reach = SONAR_REACH_FRACTION * range_m
+    reach = sonar_reach(range_m)
     if not x_d <= reach:
         whence = f", {source}" if source else ""
         raise ParameterError(f"x_d: {x_d:g} m is beyond the sonar's usable reach {reach:g} m "
@@ -268,18 +275,22 @@ nearest_wall_py = nearest_wall.py_func
 
 
 @njit(cache=True)
-def hold_off_distance(x_d: float, standoff_m: float, var_x: float) -> float:
+def hold_off_distance(x_d: float, standoff_m: float, var_x: float, reach_m: float) -> float:
     """The distance held off the last known wall on dead reckoning (LOST WALL, TOO NEAR with
-    no fresh fix, FAILSAFE "hold" / "surface"), m: ``max(x_d, standoff + LOST_HOLD_MARGIN_M
-    + STANDOFF_SIGMAS sigma_x)``, so that :func:`nearest_wall` stays beyond the standoff by
-    the margin as the uncertainty grows (with ``sigma_x`` growing 0.01 m/s,
-    :class:`core.fusion.WallEstimator`, the vehicle backs off 2 cm/s once it is beyond x_d);
-    at most the upper bound of ``x_d`` (30 m). Compiled for the engine's quiet tick
-    (core.engine.stretch); the engine's Python calls its ``py_func``
-    (:data:`hold_off_distance_py`)."""
+    no fresh fix, FAILSAFE "hold" / "surface", the FAILSAFE keeping clear on the sonar), m:
+    ``max(x_d, standoff + LOST_HOLD_MARGIN_M + STANDOFF_SIGMAS sigma_x)``, so that
+    :func:`nearest_wall` stays beyond the standoff by the margin as the uncertainty grows
+    (with ``sigma_x`` growing 0.01 m/s, :class:`core.fusion.WallEstimator`, the vehicle backs
+    off 2 cm/s once it is beyond x_d); at most ``reach_m``, the sonar's usable reach
+    (:func:`sonar_reach`: 0.9 of its range, at most x_d's 30 m bound), the rule x_d is held
+    to (:func:`check_reach`): backed off beyond it, the wall leaves the fan, the sonar cannot
+    give the fix that ends the hold, and the hold drives on dead reckoning for good (a
+    current then sets the vehicle where it will). Compiled for the engine's quiet tick
+    (core.engine.stretch, its ``K_REACH``); the engine's Python calls its ``py_func``
+    (:data:`hold_off_distance_py`, ``LostWall._hold_off_m``)."""
     sigma = math.sqrt(max(0.0, float(var_x))) if math.isfinite(var_x) else 0.0
     hold = max(float(x_d), float(standoff_m) + LOST_HOLD_MARGIN_M + STANDOFF_SIGMAS * sigma)
-    return min(hold, _X_D_MAX)
+    return min(hold, float(reach_m))
 
 
 #: :func:`hold_off_distance` as Python (the engine's lost-wall rules)
@@ -293,8 +304,17 @@ SETPOINT_BOUNDS: dict[str, tuple[float, float, str]] = {
     "z_d": (0.0, 100.0, "m"),
     "ydot_d": (-0.5, 0.5, "m/s"),      # within the vehicle's sway capability
 }
-#: the upper bound of x_d, m (:func:`hold_off_distance`'s, compiled: a number, not the dict)
+#: the upper bound of x_d, m (:func:`sonar_reach`'s)
 _X_D_MAX = SETPOINT_BOUNDS["x_d"][1]
+
+
+def sonar_reach(range_m: float) -> float:
+    """The sonar's usable reach, m: :data:`SONAR_REACH_FRACTION` of its range ``range_m`` (m;
+    ``inf``: not known), at most x_d's upper bound (30 m). The one bound on every distance
+    the engine asks of the wall: x_d (:func:`check_reach`), the hold-off distance
+    (:func:`hold_off_distance`), WALL END's hold off a wall across the way and the evasion's
+    clear distance (``Engine.reach_m``)."""
+    return min(_X_D_MAX, SONAR_REACH_FRACTION * range_m)
 
 
 @dataclass(frozen=True, slots=True)
@@ -728,7 +748,7 @@ def integral_action(I: np.ndarray, fi: np.ndarray, sat: np.ndarray, steady: np.n
     is clipped to ``+-INTEGRAL_LIMIT_FRACTION tau_max[k] / ki[k]`` and ``fi[k] = ki[k] I[k]``.
     The along-wall speed (k = 1) also keeps the low-pass of its error, ``steady[0]`` (time
     constant :data:`ALONG_WALL_STEADY_S`, on every tick its axis integrates, a finite
-    error); while that is beyond the band (a current along the wall: the comment of
+    error); while that is beyond :data:`ALONG_WALL_GATE_MPS` (a current along the wall: the comment of
     :data:`ALONG_WALL_STEADY_S`) its integrator runs on any error, its axis not saturated;
     its clamp is :data:`ALONG_WALL_LIMIT_FRACTION`'s.
 
@@ -763,7 +783,7 @@ def integral_action(I: np.ndarray, fi: np.ndarray, sat: np.ndarray, steady: np.n
         inside = abs(e) < band
         if k == 1 and axes[k] and dt > 0.0 and math.isfinite(e):
             steady[0] += (e - steady[0]) * (dt / (ALONG_WALL_STEADY_S + dt))
-            inside = inside or abs(steady[0]) >= band   # a current along the wall: no band
+            inside = inside or abs(steady[0]) >= ALONG_WALL_GATE_MPS   # a current along the wall: no band
         if axes[k] and dt > 0.0 and inside and not sat[k]:
             I[k] += e * dt
         frac = ALONG_WALL_LIMIT_FRACTION if k == 1 else INTEGRAL_LIMIT_FRACTION

@@ -625,7 +625,7 @@ def _link_fault_keep_clear_words(e, s: Situation) -> str | None:
     est = s.est
     return (f"keeping clear of the wall on the sonar while the autopilot's attitude arrives (a "
             f"fix {s.fix_age:.1f} s old puts it {est.x:.2f} m away): holding off it at "
-            f"{e._hold_off_m(est):.2f} m, neutral thrust if either goes")
+            f"{e._hold_off_said(est)}, neutral thrust if either goes")
 
 
 def link_takes_commands(link) -> bool:
@@ -829,7 +829,11 @@ def wall_lost(e, s: Situation) -> str | None:
         return None
     age, cfg = s.fix_age, e.config
     if not age > cfg.lost_wall_timeout_s:
-        return f"estimate invalid: {getattr(s.est, 'status', 'invalid')}"
+        status = getattr(s.est, 'status', 'invalid')
+        dev = "gyro" if status.startswith("gyro stale") else (
+            "dvl" if status.startswith("DVL stale") else None)
+        # (a device stale for its samples refused: the refusal named at once)
+        return f"estimate invalid: {status}" + (e._stale_because(dev) if dev else "")
     fix = e.last_fix
     if fix is not None and contradicts(e, fix):   # the sonar sees a wall: the estimate is wrong
         return (f"no accepted fix for {age:.1f} s: the estimate disagrees with the sonar (the "
@@ -938,10 +942,10 @@ def something_ahead_calm(e, s: Situation, calm: Calm) -> float | None:
 
 @guard
 def corner_to_hold(e, s: Situation) -> str | None:
-    """An inner corner within max(x_d, look-ahead) with ``corner_action`` "hold"."""
+    """An inner corner within max(x_d, look-ahead) (``Perception._cross_held_m``: within the
+    sonar's reach) with ``corner_action`` "hold"."""
     cfg, ln = e.config, e._corner
-    if ln is not None and cfg.corner_action == "hold" and \
-            ln.x <= max(e.follower.setpoint.x_d, cfg.wall_end_lookahead_m):
+    if ln is not None and cfg.corner_action == "hold" and ln.x <= e._cross_held_m():
         return f"inner corner {ln.x:.2f} m ahead: holding (corner_action hold)"
     return None
 
