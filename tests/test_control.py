@@ -497,10 +497,11 @@ def test_compiled_laws_equal_their_numpy_form_to_the_bit():
 
 def _integrate_python(I, fi, sat, steady, errors, dt, ki, tau_max, axes):
     """The integrators as they were written in Python before they were compiled (issue 25),
-    with the along-wall speed's way out of its band in a current (session 18): the reference
+    with the along-wall speed's way out of its band in a current (session 18; its gate
+    ``ALONG_WALL_GATE_MPS``, session 19): the reference
     :func:`core.control.integral_action` must equal to the bit."""
-    from core.control import (ALONG_WALL_LIMIT_FRACTION, ALONG_WALL_STEADY_S, INTEGRAL_BAND,
-                              INTEGRAL_LIMIT_FRACTION)
+    from core.control import (ALONG_WALL_GATE_MPS, ALONG_WALL_LIMIT_FRACTION,
+                              ALONG_WALL_STEADY_S, INTEGRAL_BAND, INTEGRAL_LIMIT_FRACTION)
     for k in range(3):
         if ki[k] <= 0.0:
             I[k] = 0.0
@@ -510,7 +511,7 @@ def _integrate_python(I, fi, sat, steady, errors, dt, ki, tau_max, axes):
         inside = abs(e) < INTEGRAL_BAND[k]
         if k == 1 and axes[k] and dt > 0.0 and math.isfinite(e):
             steady[0] += (e - steady[0]) * (dt / (ALONG_WALL_STEADY_S + dt))
-            inside = inside or abs(steady[0]) >= INTEGRAL_BAND[k]
+            inside = inside or abs(steady[0]) >= ALONG_WALL_GATE_MPS
         if axes[k] and dt > 0.0 and inside and not sat[k]:
             I[k] += e * dt
         frac = ALONG_WALL_LIMIT_FRACTION if k == 1 else INTEGRAL_LIMIT_FRACTION

@@ -148,6 +148,14 @@ NOT_STATE: dict[str, dict[str, tuple[str, str]]] = {
         "_ring": (DERIVED, "the tick history's ring (the state's _ticks, made from it)"),
         "_dvl_s": (DERIVED, "the state's _dvl (its property's)"),
         "_gyro_s": (DERIVED, "the state's _gyro (its property's)"),
+        "_att_window": (EPHEMERAL, "judge_gyro_by_attitude's 0.5 s window (a restored "
+                                   "engine begins a new one)"),
+        "_att_hist": (EPHEMERAL, "the attitude's yaw of the last 5 s (the verdict's psi "
+                                 "from the last fix; a restored engine keeps it anew)"),
+        "_gyro_verdict_by": (EPHEMERAL, "whose word refused the gyro, the sonar's or the "
+                                        "attitude's (its words; restored: the sonar's)"),
+        "_att_psi": (EPHEMERAL, "the attitude's yaw psi last turned with (the attitude's "
+                                "verdict; restored: psi from the fixes alone)"),
         "_att_s": (DERIVED, "the state's _att (its property's)"),
         "_depth_s": (DERIVED, "the state's _depth (its property's)"),
         "dvl_refused": (EPHEMERAL, "the DVL's physics gate's refusals counted (display and "
