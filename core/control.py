@@ -230,6 +230,40 @@ def check_reach(x_d: float, range_m: float, source: str = "") -> float:
     return x_d
 
 
+#: z_d is held at least this far above the floor the core knows, m (:func:`check_floor`,
+#: :func:`depth_limit`; safety review 19, finding 3): the DVL's bottom lock is lost nearer than
+#: its least altitude (0.5 m for the simulator's Explorer-like DVL, 0.05 m an A50's), then
+#: the hull's 0.15 m below CO, and the depth law's overshoot of a step (about 0.1 m)
+FLOOR_MARGIN_M = 1.0
+
+
+@njit("float64(float64)", cache=True)
+def depth_limit(water_m: float) -> float:
+    """The deepest z_d the depth law asks for in water ``water_m`` deep (m; ``inf``: not
+    known, no limit): ``water_m - FLOOR_MARGIN_M``, m. Compiled for the engine's quiet tick
+    (core.engine.stretch: whether a DVL sample's floor holds z_d off, which breaks the
+    stretch); the Python (:func:`check_floor`, the engine's law) calls its ``py_func``."""
+    return water_m - FLOOR_MARGIN_M
+
+
+depth_limit_py = depth_limit.py_func
+
+
+def check_floor(z_d: float, water_m: float, source: str = "") -> float:
+    """``z_d`` if it is at least :data:`FLOOR_MARGIN_M` above the floor of water ``water_m``
+    deep (m; ``inf``: not known), else a ParameterError naming z_d, the floor and where it is
+    known from (``source``): a setpoint below it would drive the vehicle at full heave into
+    the floor (the DVL's bottom lock lost there, the navigation FAILSAFE holding z_d under
+    it). Returns z_d, m."""
+    deepest = depth_limit_py(water_m)
+    if not z_d <= deepest:
+        whence = f", {source}" if source else ""
+        raise ParameterError(f"z_d: {z_d:g} m is below the deepest the floor allows, {deepest:g} m "
+                             f"({FLOOR_MARGIN_M:g} m above the floor, the water {water_m:g} m "
+                             f"deep{whence}): the vehicle would hit the floor")
+    return z_d
+
+
 #: the standoff rules judge the estimate this many standard deviations towards the wall: the
 #: wall is taken to be as near as ``x - STANDOFF_SIGMAS sigma_x`` (one-sided, about 97.7 %)
 STANDOFF_SIGMAS = 2.0
@@ -1149,6 +1183,16 @@ class WallFollower:
         #: reset on a clock, or an integral gain changed since): what they hold then is not
         #: known to be learnt (core.engine.evasion ``sea_calm``)
         self.integral_from = math.nan
+        #: the deepest z_d the law asks for, m (``inf``: no limit): the engine holds it at
+        #: :func:`depth_limit` of the water's depth it knows (a floor risen under the vehicle
+        #: holds the depth law off it; the setpoint itself unchanged)
+        self.depth_limit = math.inf
+
+    def z_d_held(self, z_d: float | None = None) -> float:
+        """The depth the law asks for: ``z_d`` (m; None: the setpoint's), no deeper than
+        :attr:`depth_limit`."""
+        z_d = self._setpoint.z_d if z_d is None else z_d
+        return z_d if z_d <= self.depth_limit else self.depth_limit
 
     @property
     def setpoint(self) -> Setpoint:
@@ -1301,14 +1345,14 @@ class WallFollower:
         if look is None:
             flags, e_x, e_psi, e_z, e_ydot, nu_d, nu_d_dot = control_tick(
                 x, psi, z, phi, theta, u, v, w, r, sp.x_d if x_d is None else x_d,
-                sp.z_d if z_d is None else z_d, sp.psi_d,
+                self.z_d_held(z_d), sp.psi_d,
                 sp.ydot_d if ydot_d is None else ydot_d, self._work, k[4], dt, tau,
                 NO_SEGMENT if segment is None else segment, math.nan if segment is None else t,
                 thrust_on)
         else:
             code, flags, e_x, e_psi, e_z, e_ydot, nu_d, nu_d_dot = looked_control_tick(
                 *look, x, psi, z, phi, theta, u, v, w, r, sp.x_d if x_d is None else x_d,
-                sp.z_d if z_d is None else z_d, sp.psi_d,
+                self.z_d_held(z_d), sp.psi_d,
                 sp.ydot_d if ydot_d is None else ydot_d, self._work, k[4], dt, tau,
                 NO_SEGMENT if segment is None else segment, math.nan if segment is None else t,
                 thrust_on)

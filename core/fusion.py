@@ -360,7 +360,12 @@ _DVL_AGAINST_RUN, _DVL_AGAINST_T, _DVL_AGAINST_RATE, _DVL_REF_T, _DVL_REF_D = ra
 #: and the last one's yaw-rate error (rad/s)
 (_GY_AGAINST_RUN, _GY_AGAINST_T, _GY_AGAINST_RATE, _GY_REF_T, _GY_REF_D, _GSH_T, _GSH_RATE,
  _GSH_S, _GSH_REF_T, _GSH_REF_PSI, _GSH_REF_S, _GSH_REF_VAR, _GSH_AGREE, _GSH_ERR) = range(68, 82)
-_N_STATE = 82
+#: the water's depth the core knows (:func:`water_depth`; safety review 19, finding 3): the
+#: floor the DVL last showed (the depth of CO taken then plus its altitude, m; ``inf`` none
+#: yet) and that sample's time (s), and the floor stated by the configuration (a link
+#: file's or scenario's, m; ``inf`` none: ``EngineConfig.floor_depth_m``)
+_FLOOR_SEEN, _FLOOR_SEEN_T, _FLOOR_STATED = range(82, 85)
+_N_STATE = 85
 #: the history's ring, a row a tick: its time, inputs (v1, r, phi, theta) and state (x, psi
 #: unwrapped, xdot), oldest at ``_HEAD``, ``_N`` rows
 _RT, _RV1X, _RV1Y, _RV1Z, _RR, _RPHI, _RTHETA, _RXX, _RPSI, _RXDOT = range(10)
@@ -930,9 +935,36 @@ def depth_gate(st, t: float, z: float, gate_m: float, rate_max_mps: float) -> in
     return DEPTH_OUTSIDE
 
 
+#: the most altitude over the floor a DVL's report is taken as evidence of, m (the deepest
+#: rated bottom tracking, an A125's 125 m, with room: beyond it the report is no floor)
+FLOOR_ALTITUDE_MAX_M = 1000.0
+
+
+@njit(cache=True)
+def note_floor(st, t: float, altitude: float) -> None:
+    """The floor a DVL sample taken (:func:`intake_dvl` True: its bottom lock valid) shows:
+    the depth of CO last taken (``_DZ``, the depth gate's) plus its ``altitude`` (m) at ``t``
+    (s) into ``_FLOOR_SEEN`` (:func:`water_depth`); an altitude that is not a number in
+    (0, :data:`FLOOR_ALTITUDE_MAX_M`] m, or no depth yet, shows none (nothing written). The
+    one rule of both intakes (``WallEstimator.on_dvl`` and the engine's compiled quiet tick,
+    core.engine.stretch), after the sample's :func:`intake_dvl`."""
+    if st[_HAS_DEPTH] != 0.0 and 0.0 < altitude <= FLOOR_ALTITUDE_MAX_M:
+        st[_FLOOR_SEEN], st[_FLOOR_SEEN_T] = st[_DZ] + altitude, t
+
+
+@njit(cache=True)
+def water_depth(st) -> float:
+    """The water's depth the core knows, m: the shallower of the floor the DVL last showed
+    (:func:`note_floor`) and the one the configuration states; ``inf`` when neither is
+    known. What z_d is bounded by (:func:`core.control.check_floor`) and the depth law held
+    above (``core.control.depth_limit``)."""
+    return min(st[_FLOOR_SEEN], st[_FLOOR_STATED])
+
+
 # (the DVL's intake is called compiled from Python too: its physics gate, dvl_plausible, is a
 # compiled call inside it)
 _intake_gyro, _gyro_plausible = intake_gyro.py_func, gyro_plausible.py_func
+_note_floor = note_floor.py_func   # (on the state's memoryview: a few stores)
 _intake_attitude, _depth_gate = intake_attitude.py_func, depth_gate.py_func
 
 
@@ -985,6 +1017,9 @@ GYRO_VERDICT_STATE = ("_gyro_against_run", "_gyro_against_t", "_gyro_against_rat
                       "_gyro_ref_t", "_gyro_ref_d", "_gyro_sh_t", "_gyro_sh_rate", "_gyro_sh_s",
                       "_gyro_sh_ref_t", "_gyro_sh_ref_psi", "_gyro_sh_ref_s", "_gyro_sh_ref_var",
                       "_gyro_sh_agree", "_gyro_sh_err")
+#: ... and of the floor the DVL last showed (:func:`note_floor`; a recording made before it
+#: restores none: ``inf``, never seen)
+FLOOR_STATE = ("_floor_seen_m", "_floor_seen_t")
 
 
 class WallEstimator:
@@ -1041,6 +1076,7 @@ class WallEstimator:
         self._st = np.zeros(_N_STATE)
         self._st[_POWER] = VARIANCE_POWER
         self._st[_DVL_VMAX_U:_DVL_DV_NOISE + 1] = math.inf   # (no physics gate: set_vehicle_bounds)
+        self._st[_FLOOR_SEEN], self._st[_FLOOR_STATED] = math.inf, math.inf   # (no floor known)
         self.dvl_refused = 0
         self.last_dvl_refusal = ""
         #: why the re-test took the DVL again (:meth:`_retest_dvl`), "" none: the engine's
@@ -1090,7 +1126,7 @@ class WallEstimator:
               "_fix_var", "_dvl", "_dvl_lost_t", "_gyro", "_att", "_depth", "_ticks", "_fix_t",
               "fixes_applied", "fixes_refused", "last_refusal", "_dvl_against_run",
               "_dvl_against_t", "_dvl_against_rate", "_dvl_ref_t",
-              "_dvl_ref_d") + DVL_RETEST_STATE + GYRO_VERDICT_STATE
+              "_dvl_ref_d") + DVL_RETEST_STATE + GYRO_VERDICT_STATE + FLOOR_STATE
 
     def state(self) -> dict:
         """The estimator's state: the latest samples, the tick history since the last fix's
@@ -1131,6 +1167,23 @@ class WallEstimator:
      _gyro_sh_t, _gyro_sh_rate, _gyro_sh_s, _gyro_sh_ref_t, _gyro_sh_ref_psi, _gyro_sh_ref_s,
      _gyro_sh_ref_var, _gyro_sh_agree, _gyro_sh_err) = (_Figure(i) for i in range(_GY_AGAINST_RUN,
                                                                                   _GSH_ERR + 1))
+    # the floor the DVL last showed (note_floor), and the one stated (floor_stated_m: the
+    # configuration's, set by the engine; not a state's: a replay's engine sets it again)
+    _floor_seen_m = _Figure(_FLOOR_SEEN)
+    _floor_seen_t = _Figure(_FLOOR_SEEN_T)
+    floor_stated_m = _Figure(_FLOOR_STATED)
+
+    @property
+    def water_depth(self) -> float:
+        """The water's depth the core knows, m (:func:`water_depth`; ``inf`` none)."""
+        return float(min(self._st[_FLOOR_SEEN], self._st[_FLOOR_STATED]))
+
+    @property
+    def floor_seen(self) -> tuple[float, float] | None:
+        """(the water's depth, m, the time, s) the DVL last showed (:func:`note_floor`), or
+        None: no altitude taken yet."""
+        st = self._st
+        return None if st[_FLOOR_SEEN] == math.inf else (float(st[_FLOOR_SEEN]), float(st[_FLOOR_SEEN_T]))
 
     def _get_lever_arm(self) -> tuple[float, float, float]:
         """Sonar position from CO in the body frame, m (x and y in :attr:`_st`)."""
@@ -1223,6 +1276,7 @@ class WallEstimator:
         """
         if intake_dvl(self._st, s.t, s.u, s.v, s.w, s.valid):
             self._dvl_s = s   # (the _dvl descriptor's; its floats stored by intake_dvl)
+            _note_floor(self._stv, s.t, s.altitude)   # (the floor it shows)
             return True
         if s.valid and math.isfinite(s.u) and math.isfinite(s.v) and math.isfinite(s.w):
             self.dvl_refused += 1

@@ -135,6 +135,10 @@ class DvlConfig:
                             doc="its JSON API's TCP port")
     model: str = setting("a50", choices=("a50", "a125"), only_if=("kind", "waterlinked"),
                          doc="whose bounds a report is held to")
+    floor_depth_m: float | None = setting(None, lo=0.0, lo_open=True, hi=11000.0, unit="m",
+                                          doc="the water's depth where the vehicle works, if "
+                                          "known (a z_d within 1 m of it refused); none: the "
+                                          "DVL's altitude alone")
 
     def __post_init__(self) -> None:
         validate(self, DVL_RULES)

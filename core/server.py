@@ -105,6 +105,11 @@ def hardware_parts(link_file: str) -> CoreParts:
     # x_d beyond its reach refused, core.control.check_reach); other heads' from their frames
     sonar = link.linkfile.sonar
     reach = {"sonar_range_m": sonar.range_m} if sonar is not None and sonar.kind == "oculus" else {}
+    # the floor the [dvl] table states, if any (a z_d within 1 m of it refused,
+    # core.control.check_floor; the DVL's altitude too, once it comes)
+    dvl = link.linkfile.dvl
+    if dvl is not None and dvl.floor_depth_m is not None:
+        reach["floor_depth_m"] = dvl.floor_depth_m
     return CoreParts(link, EngineConfig(**({"ident": ident} if ident is not None else {}),
                                         **({"mount": mount} if mount is not None else {}), **reach),
                      f"link {link_file}")

@@ -656,7 +656,11 @@ B_DTMS = B_TAU + 6
 B_P = B_DTMS + 1
 B_OUT = B_P + N_P
 B_WK = B_OUT + N_STATE
-N_BUF = B_WK + N_RK4_WORK
+#: the depth of CO beyond which the hull may touch the floor, m (the floor's depth less the
+#: hull's reach; ``inf``: no floor): :func:`rk4_ticks_nb` stops there as near a wall
+#: (``sim.simulator.Simulator`` sets it from its world)
+B_FLOOR = B_WK + N_RK4_WORK
+N_BUF = B_FLOOR + 1
 
 
 @njit(cache=True)
@@ -707,8 +711,8 @@ def rk4_ticks_nb(buf, Wv, k0, n, faces, posts, rows):  # pragma: no cover - comp
     """Up to ``n`` physics ticks from tick ``k0`` in one call (:meth:`sim.simulator.Simulator.
     step`): each the RK4 step of :func:`rk4_advance_nb` on the vehicle's buffer, its state's
     first 12 items written to ``rows[i]`` ((>= n, 12)). Stops after a tick that leaves CO
-    near an obstacle (:func:`near_obstacle_nb`: the contact is resolved before the next
-    tick) or before a step that would leave the valid range (not applied). In this file
+    near an obstacle (:func:`near_obstacle_nb`, or deeper than ``buf[B_FLOOR]``: the
+    contact is resolved before the next tick) or before a step that would leave the valid range (not applied). In this file
     with :func:`rk4_advance_nb`, which it compiles in: numba's cache notices a change of its
     own file only.
 
@@ -722,7 +726,7 @@ def rk4_ticks_nb(buf, Wv, k0, n, faces, posts, rows):  # pragma: no cover - comp
             return i, False, True
         for j in range(12):
             rows[i, j] = buf[B_X + j]
-        if near_obstacle_nb(buf[B_X], buf[B_X + 1], faces, posts):
+        if near_obstacle_nb(buf[B_X], buf[B_X + 1], faces, posts) or buf[B_X + 2] > buf[B_FLOOR]:
             return i + 1, True, False
     return n, False, False
 
@@ -780,6 +784,7 @@ class VehicleModel:
         waves = waves if waves is not None else WaveComponents.calm()
         self.waves = waves
         self._buf = np.zeros(N_BUF)
+        self._buf[B_FLOOR] = math.inf   # (no floor: the simulator sets its world's)
         self._buf[B_P:B_P + N_P] = pack_params(self.params, current_ned=current_ned,
                                                thruster_lag=thruster_lag, mean_tau_s=mean_tau_s,
                                                depth_m=waves.depth_m, wave_point=wave_point,

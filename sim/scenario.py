@@ -65,7 +65,7 @@ from typing import Any
 import numpy as np
 
 from core.control import (DEFAULT_STANDOFF_M, GAIN_BOUNDS, SETPOINT_BOUNDS, Gains, NominalModel,
-                          Setpoint, check_reach, check_standoff)
+                          Setpoint, check_floor, check_reach, check_standoff)
 from core.fossen import SONAR_LEVER_ARM, wrap
 from sim.world import HULL_HALF_AXIS_M, HULL_RADIUS_M
 from core.fields import Rule, as_table, keys_of, parse_table, setting, validate
@@ -723,8 +723,11 @@ def scenario_from_tables(data: dict, name: str, source: str) -> Scenario:
         kw["scan"] = _table(source, "scan", data)
     # the core refuses an x_d beyond the imaging sonar's reach: say so here, naming the key
     reach_m = math.inf if data.get("sonar", {}).get("kind") == "ping360" else kw["sonar"]["range_m"]
+    # ... and a z_d the floor leaves no room for (core.control.check_floor)
+    floor_m = kw["world"]["depth_m"]
     try:
         check_reach(sp.x_d, reach_m, "[sonar] range_m")
+        check_floor(sp.z_d, floor_m, "[world] depth_m")
     except ValueError as exc:
         raise _located(source, "setpoint", exc) from None
     if "mount" in data:
@@ -761,6 +764,8 @@ def scenario_from_tables(data: dict, name: str, source: str) -> Scenario:
                     raise ValueError(f"{k}: unknown key; known: t_s, {known}")
                 if k == "x_d":
                     check_reach(sp2.x_d, reach_m, "[sonar] range_m")
+                if k == "z_d":
+                    check_floor(sp2.z_d, floor_m, "[world] depth_m")
             except ValueError as exc:
                 raise _located(source, tbl, exc) from None
         items.append(ScheduleItem(t_s, vals))
@@ -983,8 +988,11 @@ def build(sc: Scenario, seed: int | None = None, fidelity: str = "image"):
     # the core knows the imaging sonar's range as set (a link file's sonar too): x_d bounded
     # by it (core.control.check_reach); a scanning head's range is the sector's it asks for
     reach = {} if scanning else {"sonar_range_m": float(sc.sonar["range_m"])}
+    # ... and the floor as the scenario states it: z_d bounded by it, the depth law held
+    # above it (core.control.check_floor; the DVL's altitude too, once it is taken)
     cfg = EngineConfig(setpoint=sc.setpoint, gains=sc.gains, model=nominal,
                        detector=DetectorConfig(min_range_m=0.8), **sc.modes, **reach,
+                       floor_depth_m=float(sc.world["depth_m"]),
                        **({"ident": sc.ident} if sc.ident is not None else {}),
                        **({"mount": sc.mount} if sc.mount is not None else {}),
                        **({"scan": sc.scan} if sc.scan is not None else {}))

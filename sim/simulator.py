@@ -42,11 +42,11 @@ from core.messages import SonarDetection, SonarFrame, WallTruth
 from numba import njit
 
 from sim.dynamics import (ACTUATED, B_DTMS, B_TAU, HULL_STATIONS, P_VC, VehicleModel, J1,
-                          near_obstacle_nb, rk4_ticks_nb)
+                          near_obstacle_nb, rk4_ticks_nb, B_FLOOR)
 from sim.sensors import _DEPTH_SD, _HEAD, depth_reading_nb, sensor_ticks_nb
 from sim.params import make_params
 from sim.waves import WaveComponents, wave_pressure_head_nb
-from sim.world import HULL_HALF_AXIS_M, HULL_RADIUS_M, World, _face, hull_contact
+from sim.world import HULL_HALF_AXIS_M, HULL_RADIUS_M, World, _face, floor_contact, hull_contact
 from sim.sonar.fixlevel import (D_T, DET_SIZE, DRAW_U, DRAW_WIDTH, FixLevelSonar, capture_nb,
                                 detection_numbers, detection_of)
 from core.blas import gemv
@@ -152,14 +152,15 @@ _REACH_MARGIN_M = 1e-9
 def _obstacles(world: World, radius_m: float, half_axis_m: float) -> tuple:
     """What :func:`sim.dynamics.near_obstacle_nb` tests, as :func:`sim.world.hull_contact`
     does: (world, (radius, half axis), each wall's face and the hull's reach (F, 5): nx, ny,
-    px, py, reach m, each post's (P, 3): x, y, reach + its radius m), the reaches
+    px, py, reach m, each post's (P, 3): x, y, reach + its radius m, the depth of CO beyond
+    which the hull may touch the floor m: :data:`sim.dynamics.B_FLOOR`'s), the reaches
     :data:`_REACH_MARGIN_M` further. A reach of ``inf`` tests for contact every tick
     (``tests/test_sim_loop.py``)."""
     reach = half_axis_m + radius_m + _REACH_MARGIN_M
     faces = np.array([(*_face(w), reach) for w in world.walls], float).reshape(-1, 5)
     posts = np.array([(p.point[0], p.point[1], reach + p.radius) for p in world.posts],
                      float).reshape(-1, 3)
-    return world, (radius_m, half_axis_m), faces, posts
+    return world, (radius_m, half_axis_m), faces, posts, float(world.floor_depth) - reach
 
 
 @njit(cache=True)
@@ -798,6 +799,7 @@ class Simulator:
         self._thr_fault: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self._current0 = world.current.velocity_ned()
         self._obstacles = _obstacles(world, self.hull_radius_m, self.hull_half_axis_m)
+        self._model._buf[B_FLOOR] = self._obstacles[4]
         self._rows = np.empty((2, 12))      # the states of one step call's ticks
         #: the stretch's kit made last, its own array and what it was made for (n, periods,
         #: faces, posts, the wave table, the depth port's wave components: :meth:`stretch_kit`)
@@ -1061,7 +1063,8 @@ class Simulator:
             self._cmd[_C_NEW] = 0.0           # (disarmed: no command waits)
         ob = self._obstacles                  # (_obstacle_rows, written in place)
         if ob[0] is not self.world or ob[1] != (self.hull_radius_m, self.hull_half_axis_m):
-            ob = self._obstacles = _obstacles(self.world, self.hull_radius_m, self.hull_half_axis_m)
+            self._obstacle_rows()             # (made again, the floor's into the buffer)
+            ob = self._obstacles
         faces, posts = ob[2], ob[3]
         rows = self._rows
         if rows.shape[0] < n:
@@ -1137,6 +1140,7 @@ class Simulator:
         ob = self._obstacles
         if ob[0] is not self.world or ob[1] != (self.hull_radius_m, self.hull_half_axis_m):
             ob = self._obstacles = _obstacles(self.world, self.hull_radius_m, self.hull_half_axis_m)
+            self._model._buf[B_FLOOR] = ob[4]   # (the floor's, in the vehicle's buffer)
         return ob[2], ob[3]
 
     def _near_obstacle(self, x: float, y: float) -> bool:
@@ -1148,19 +1152,32 @@ class Simulator:
         """Detect hull contact and, for solid walls, project it out (module docstring)."""
         x = self._model.x
         c = hull_contact(self.world, x, self.hull_radius_m, self.hull_half_axis_m)
-        if c is None:
+        f = floor_contact(self.world, x, self.hull_radius_m, self.hull_half_axis_m)
+        if c is None and f == 0.0:
             self._in_contact = False
             return
         self.contact_ticks += 1
-        pen = c.penetration_m
+        pen, obstacle = (f, "floor") if c is None or f > c.penetration_m else (c.penetration_m, c.obstacle)
         if not self._in_contact:
-            self.contacts.append([self.t, c.obstacle, pen])
+            self.contacts.append([self.t, obstacle, pen])
             self._in_contact = True
         elif pen > self.contacts[-1][2]:
             self.contacts[-1][2] = pen
         self.deepest_penetration_m = max(self.deepest_penetration_m, pen)
         if not self.solid:
             return
+        if f > 0.0:   # the floor: CO lifted out, the velocity down into it lost
+            x[2] -= f
+            R = J1(x[3:6])
+            v = R @ x[6:9]
+            if v[2] > 0.0:
+                v[2] = 0.0
+                x[6:9] = R.T @ v
+            if c is None:
+                return
+            c = hull_contact(self.world, x[0:6], self.hull_radius_m, self.hull_half_axis_m)
+            if c is None:
+                return
         for _ in range(3):  # a corner: a second obstacle may still overlap after the first push
             x[0:2] += c.normal * c.penetration_m
             R = J1(x[3:6])

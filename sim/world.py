@@ -251,6 +251,17 @@ def hull_axis(eta: np.ndarray, half_axis_m: float = HULL_HALF_AXIS_M,
     return np.column_stack([eta[0] + xi * c, eta[1] + xi * s])
 
 
+def floor_contact(world: World, eta: np.ndarray, radius_m: float = HULL_RADIUS_M,
+                  half_axis_m: float = HULL_HALF_AXIS_M) -> float:
+    """How far the hull capsule reaches into the floor, m (> 0), or 0: its lowest point, CO's
+    depth plus the axis' half length times ``|sin theta|`` (pitch tilts it) plus the radius,
+    below ``world.floor_depth`` (safety review 19, finding 3: a run through the floor was
+    counted a success)."""
+    low = float(eta[2]) + half_axis_m * abs(math.sin(float(eta[4]))) + radius_m
+    pen = low - float(world.floor_depth)
+    return pen if pen > 0.0 else 0.0
+
+
 def hull_contact(world: World, eta: np.ndarray, radius_m: float = HULL_RADIUS_M,
                  half_axis_m: float = HULL_HALF_AXIS_M) -> Contact | None:
     """The deepest contact of the hull capsule with any wall or post, or None.

@@ -128,6 +128,11 @@ class Engine(ModeLadder, ControlLaws, Perception, LostWall, Evasion, Ident, Watc
         self.fusion = WallEstimator(cfg.lever_arm, **(noise if isinstance(noise, dict) else {}))
         # the DVL's samples bounded by the vehicle's physics, not only the data sheet's
         self.fusion.set_vehicle_bounds(*vehicle_velocity_bounds(self.model))
+        # the floor the configuration states (a link file's, a scenario's): z_d held above it
+        self.fusion.floor_stated_m = math.inf if cfg.floor_depth_m is None else cfg.floor_depth_m
+        #: the depth the law is held at by the floor (the water's depth less FLOOR_MARGIN_M,
+        #: m), None while the operator's z_d is not deeper (:meth:`_hold_depth`'s alert)
+        self._floor_hold: float | None = None
         #: a scanning sonar's sector, beams and sweeps (core.engine.scanning)
         self._scan_init()
         self._defaults = (cfg.setpoint, cfg.gains, cfg.detector)
@@ -367,6 +372,7 @@ class Engine(ModeLadder, ControlLaws, Perception, LostWall, Evasion, Ident, Watc
         self._tick_samples = (n_dvl, n_gyro, n_att, n_depth, n_sonar)
         est = fu.propagate(t)
         self.estimate = est
+        self._hold_depth()
         return self._tick_after_intake(t, est, frames, beams, c0)
 
     def _tick_after_intake(self, t: float, est: Estimate, frames, beams, c0: float) -> np.ndarray:

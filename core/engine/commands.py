@@ -11,7 +11,7 @@ import numpy as np
 
 import math
 
-from core.control import check_reach, check_standoff
+from core.control import FLOOR_MARGIN_M, check_floor, check_reach, check_standoff, depth_limit_py
 from core.limits import PING360_RANGE
 from core.validate import ParameterError
 from core.jsonable import jsonable
@@ -78,7 +78,7 @@ class Commands:
                 applied = self._apply_set(values)
             except ValueError as exc:
                 return {"ok": False, "op": "set", "error": str(exc)}
-            return {"ok": True, "op": "set", "applied": applied}
+            return {"ok": True, "op": "set", "applied": applied, **self._floor_note(values)}
         if "key" not in cmd or "value" not in cmd:
             return {"ok": False, "op": "set", "error": "set needs 'key' and 'value'"}
         key = cmd["key"]
@@ -86,7 +86,8 @@ class Commands:
             applied = self._apply_set({key: cmd["value"]})
         except ValueError as exc:
             return {"ok": False, "op": "set", "key": key, "error": str(exc)}
-        return {"ok": True, "op": "set", "key": key, "applied": applied[key]}
+        return {"ok": True, "op": "set", "key": key, "applied": applied[key],
+                **self._floor_note(applied)}
 
     def _cmd_arm(self, cmd: dict) -> dict:
         """``arm``: the operator arms; a new start (re-checks a latched failsafe's cause).
@@ -219,6 +220,8 @@ class Commands:
         g = g.replace(**gain_changes) if gain_changes else g
         det = self.detector.config.replace(**det_changes) if det_changes else None
         check_standoff(sp.x_d, self.config.min_standoff_m)
+        if "z_d" in values:   # (the floor: as x_d's reach, judged when z_d itself is set)
+            check_floor(sp.z_d, *self.water_depth())
         if "x_d" in values:   # (an x_d in force is not judged again by a change of another key)
             check_reach(sp.x_d, *self.sonar_range(det if det is not None else self.detector.config))
         if det is not None and det.min_range_m > self.config.min_standoff_m:
@@ -264,6 +267,48 @@ class Commands:
         if self.sonar_beams:
             known.append((PING360_RANGE.hi, "a Ping360's rated range"))
         return min(known) if known else (math.inf, "")
+
+    def water_depth(self) -> tuple[float, str]:
+        """The water's depth as the core knows it, m, and whence (``inf``, "": not known): the
+        shallower of the floor the DVL last showed (the depth of CO then plus its altitude,
+        :func:`core.fusion.note_floor`) and the configured ``floor_depth_m``. What z_d is
+        bounded by (:func:`core.control.check_floor`) and the depth law held above
+        (:meth:`_hold_depth`)."""
+        fu = self.fusion
+        seen, stated = fu.floor_seen, fu.floor_stated_m
+        if seen is not None and seen[0] <= stated:
+            return seen[0], f"as the DVL's altitude showed it at {seen[1]:.2f} s"
+        if stated < math.inf:
+            return stated, "as configured (floor_depth_m)"
+        return math.inf, ""
+
+    def _floor_note(self, applied: dict) -> dict:
+        """A set's ack's ``note`` when it set z_d with no floor known (nothing refused it but
+        the bound of 100 m), else nothing."""
+        if "z_d" not in applied or self.fusion.water_depth < math.inf:
+            return {}
+        return {"note": "no floor known yet (no DVL altitude taken, no floor_depth_m "
+                        "configured): z_d is bounded by 100 m only"}
+
+    def _hold_depth(self) -> None:
+        """The depth law held above the floor (every tick's estimate; a quiet stretch's end,
+        core.engine.stretch): the follower's ``depth_limit`` the water's depth known less
+        :data:`core.control.FLOOR_MARGIN_M`, so that a floor risen under the vehicle since z_d
+        was set holds the law off it (the setpoint itself unchanged). Alerted once as the
+        hold begins (a warning, with the floor and whence) and as it ends (info)."""
+        f = self.follower
+        lim = f.depth_limit = depth_limit_py(self.fusion.water_depth)
+        z_d = f.setpoint.z_d
+        held = lim if z_d > lim else None
+        if (held is None) != (self._floor_hold is None):
+            if held is not None:
+                water, whence = self.water_depth()
+                self._alert("warning", f"z_d {z_d:g} m held at {held:.2f} m: the floor is "
+                                       f"{water:.2f} m deep ({whence}), z_d at most "
+                                       f"{FLOOR_MARGIN_M:g} m above it")
+            else:
+                self._alert("info", f"z_d {z_d:g} m no longer held off the floor")
+        self._floor_hold = held
 
     def _steers_on_fixes(self) -> bool:
         """Whether the mode in force steers on the sonar's fixes, so that a detector change

@@ -4,7 +4,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from core.control import (DEFAULT_STANDOFF_M, GAIN_BOUNDS, SETPOINT_BOUNDS, Gains, NominalModel,
-                          Setpoint, check_reach, check_standoff)
+                          Setpoint, check_floor, check_reach, check_standoff)
 from core.detect import DetectorConfig
 from core.detect.scan import ScanConfig
 from core.fossen import SONAR_LEVER_ARM
@@ -84,14 +84,20 @@ def _x_d_within_reach(cfg: "EngineConfig", key) -> None:
         check_reach(cfg.setpoint.x_d, min(ranges), "sonar_range_m or detector max_range_m")
 
 
-#: EngineConfig's cross-field rules (core.fields): the standoff the sonar can see, and an x_d
-#: outside it and within the sonar's reach.
+def _z_d_above_floor(cfg: "EngineConfig", key) -> None:
+    if cfg.floor_depth_m is not None:
+        check_floor(cfg.setpoint.z_d, cfg.floor_depth_m, "floor_depth_m")
+
+
+#: EngineConfig's cross-field rules (core.fields): the standoff the sonar can see, an x_d
+#: outside it and within the sonar's reach, a z_d above the floor stated.
 ENGINE_RULES = (
     Rule("standoff seen", "min_standoff_m >= detector.min_range_m", _standoff_outside_min_range),
     Rule("x_d outside standoff", "setpoint x_d >= min_standoff_m",
          lambda cfg, key: check_standoff(cfg.setpoint.x_d, cfg.min_standoff_m)),
     Rule("x_d within reach", "setpoint x_d <= 0.9 min(sonar_range_m, detector.max_range_m)",
          _x_d_within_reach),
+    Rule("z_d above the floor", "setpoint z_d <= floor_depth_m - 1 m", _z_d_above_floor),
 )
 
 
@@ -167,6 +173,12 @@ class EngineConfig:
         ``core.control.SONAR_REACH_FRACTION`` of it is refused (:meth:`Engine.sonar_range`
         also knows the range from the frames, the detector's ``max_range_m`` and a scanning
         sonar's beams). None (default): from those alone.
+    floor_depth_m : float or None
+        The water's depth where the vehicle works as stated (a link file's, a scenario's
+        ``[world] depth_m``), m, in (0, 11000]; a z_d deeper than it less
+        ``core.control.FLOOR_MARGIN_M`` is refused and the depth law is held above that
+        (:meth:`Engine.water_depth` also knows the floor from the DVL's altitude: the
+        shallower of the two). None (default): from the DVL alone.
     min_standoff_m : float
         TOO NEAR when the wall may be nearer than this (estimated x - 2 sigma_x), m, in
         [detector.min_range_m, 10] (default 1.0); an x_d below it is refused.
@@ -234,6 +246,11 @@ class EngineConfig:
         None, lo=0.0, lo_open=True, hi=SONAR_MAX_RANGE_M, unit="m",
         doc="the imaging sonar's range as set (an x_d beyond 0.9 of it is refused); none = "
             "known from its frames")
+    floor_depth_m: float | None = setting(
+        None, lo=0.0, lo_open=True, hi=11000.0, unit="m",
+        doc="the water's depth where the vehicle works, as stated (a z_d within 1 m of it is "
+            "refused, the depth law held 1 m above it; the DVL's altitude too); none = known "
+            "from the DVL")
     min_standoff_m: float = setting(
         DEFAULT_STANDOFF_M, lo=0.0, lo_open=True, hi=10.0, unit="m",
         doc="TOO NEAR when x - 2 sigma_x is below this; an x_d below it is refused")

@@ -93,7 +93,7 @@ class ControlLaws:
         heave row given no depth error (a stale depth is no depth: its integrator holds the
         force it learnt, the DVL's heave rate damped while it is live)."""
         if self._nav_stale("depth", self.t):
-            est = _replace(est, z=self.follower.setpoint.z_d)
+            est = _replace(est, z=self.follower.z_d_held())
         self.ydot_d_in_force = 0.0
         return self._follow(est, self._hold_off_m(est), None, 0.0)
 
@@ -206,13 +206,12 @@ class ControlLaws:
         (SEARCHING): also hold the dead-reckoned point where station keeping began, beyond
         a deadband (:class:`core.station.StationHold`), so that a current does not carry the
         vehicle away (or into a wall it can no longer see)."""
-        sp, g = self.follower.setpoint, self.follower.gains
-        if z_d is not None:
-            sp = _replace(sp, z_d=z_d)
-        z = est.z if est.z is not None and math.isfinite(est.z) else sp.z_d
+        g = self.follower.gains
+        z_d = self.follower.z_d_held(z_d)   # (no deeper than the floor allows)
+        z = est.z if est.z is not None and math.isfinite(est.z) else z_d
         phi = est.phi if math.isfinite(est.phi) else 0.0
         theta = est.theta if math.isfinite(est.theta) else 0.0
-        e_z = z - sp.z_d
+        e_z = z - z_d
         # eq. 7's heave
         (_, _, w_d), _ = kinematic_control(0.0, e_z, 0.0, phi, theta, 0.0, 0.0, g.kinematic,
                                            0.0)

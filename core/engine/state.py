@@ -56,6 +56,8 @@ ENGINE_STATE = (
     # the engine clock, the estimate and the last fix, the last tick's outputs
     "t", "estimate", "last_fix", "tau", "tau_raw", "saturated", "tau_i", "errors",
     "ydot_d_in_force",
+    # the depth law held above the floor (core.engine.commands ``_hold_depth``)
+    "_floor_hold",
     # SEARCHING's position hold (core.station: its dead-reckoned drift and integrals)
     "station_hold",
     # a scanning sonar's (core.engine.scanning): the sector in force, the sweep being gathered
@@ -413,13 +415,14 @@ def snapshot(engine: Any) -> EngineState:
 ADDED_SINCE = {"engine": {"_corner_run": None, "_pre_turn": None, "_detector_change": None,
                           "_end_hold": None, "_cut_watch": None, "_link_faults": (),
                           "beams_refused": 0, "_last_beam_t": -math.inf,
-                          "_beam_alert_t": -math.inf},
+                          "_beam_alert_t": -math.inf, "_floor_hold": None},
                "follower": {"integral_from": math.nan, "_steady": 0.0},
                "detector._gate": {"_gated": []},
                "fusion": {"_dvl_against_run": 0.0, "_dvl_against_t": 0.0,
                           "_dvl_against_rate": 0.0, "_dvl_ref_t": 0.0, "_dvl_ref_d": 0.0,
                           **dict.fromkeys(DVL_RETEST_STATE, 0.0),
-                          **dict.fromkeys(GYRO_VERDICT_STATE, 0.0)}}
+                          **dict.fromkeys(GYRO_VERDICT_STATE, 0.0),
+                          "_floor_seen_m": math.inf, "_floor_seen_t": 0.0}}
 
 
 #: fields added to the core's dataclasses since version 3's first recordings, by type: what a

@@ -95,8 +95,8 @@ import time
 import numpy as np
 from numba import njit
 
-from core.control import (SATURATION_FLAGS, control_tick, hold_off_distance,
-                          looked_control_tick, thrust_sent)
+from core.control import (SATURATION_FLAGS, control_tick, depth_limit, depth_limit_py,
+                          hold_off_distance, looked_control_tick, thrust_sent)
 from core.engine.config import DVL_FRESH_S, HEALTH_CHECK_S
 from core.engine.ladder import CALM_KEY
 from core.engine.laws import ControlLaws
@@ -104,7 +104,7 @@ from core.engine.machine import calm_watches_hold
 from core.fusion import (_AGE, _DR, _T, _CODE, _PSI, _R, _THETA, _PHI, _U, _V, _VAR_X,
                          _W, _X, _YDOT, _Z, DEPTH_FIRST, DEPTH_IN_GATE, GYRO_PLAUSIBLE,
                          depth_gate, gyro_plausible, intake_attitude, intake_dvl, intake_gyro,
-                         propagate_state)
+                         note_floor, propagate_state, water_depth)
 from core.messages import (AttitudeSample, DepthSample, DvlSample, GyroSample, SonarDetection,
                            slot_maker)
 from core.sample_rows import (KIND_ATT, KIND_DEPTH, KIND_DVL, KIND_GYRO, KIND_SONAR, ROW_COLUMNS,
@@ -158,13 +158,16 @@ PERIOD_RING = 500
 
 
 @njit(cache=True)
-def _prescan(rows: np.ndarray, m: int, st: np.ndarray, gate: float, rate: float) -> bool:
+def _prescan(rows: np.ndarray, m: int, st: np.ndarray, gate: float, rate: float,
+             z_d: float) -> bool:
     """Whether the rows ``rows[:m]`` take the quiet intake: every row of the four kinds,
     every depth the gate takes (:func:`core.fusion.depth_gate`), every valid DVL sample
     the physics gate takes (:func:`core.fusion.intake_dvl`: a refusal is reported in
-    Python) and every gyro sample its gate takes (:func:`core.fusion.gyro_plausible`:
-    likewise, and only a sample taken refreshes the gyro's age), judged on a copy of ``st``:
-    nothing written."""
+    Python) and whose floor leaves the law's depth ``z_d`` (m) free
+    (:func:`core.fusion.note_floor`, :func:`core.control.depth_limit`: a floor that holds
+    the law off is Python's, ``Engine._hold_depth``), and every gyro sample its gate takes
+    (:func:`core.fusion.gyro_plausible`: likewise, and only a sample taken refreshes the
+    gyro's age), judged on a copy of ``st``: nothing written."""
     scratch = st
     copied = False
     for j in range(m):
@@ -179,6 +182,9 @@ def _prescan(rows: np.ndarray, m: int, st: np.ndarray, gate: float, rate: float)
                 copied = True
             if kind == KIND_DVL:
                 if not intake_dvl(scratch, rows[j, 1], rows[j, 2], rows[j, 3], rows[j, 4], True):
+                    return False
+                note_floor(scratch, rows[j, 1], rows[j, 5])
+                if not z_d <= depth_limit(water_depth(scratch)):
                     return False
                 continue
             v = depth_gate(scratch, rows[j, 1], rows[j, 2], gate, rate)
@@ -253,7 +259,7 @@ def quiet_tick_nb(ek, rows: np.ndarray, m: int, t: float, tau_out: np.ndarray,
     gate, rate = ke[K_GATE], ke[K_RATE]
     ke[K_T] = t
     # 1. the intake (core.engine.Engine.tick's loop over the samples; the estimator's rules)
-    if not _prescan(rows, m, st, gate, rate):
+    if not _prescan(rows, m, st, gate, rate, ke[K_ZD]):
         return BREAK_INTAKE
     n_dvl = n_gyro = n_att = n_depth = 0
     n_sonar = ke[K_FIX_DUE]
@@ -277,6 +283,7 @@ def quiet_tick_nb(ek, rows: np.ndarray, m: int, t: float, tau_out: np.ndarray,
         elif kind == KIND_DVL:
             valid = rows[j, 6] != 0.0
             if intake_dvl(st, ts, rows[j, 2], rows[j, 3], rows[j, 4], valid):
+                note_floor(st, ts, rows[j, 5])   # (the prescan's: z_d left free)
                 last[0, :] = rows[j, :]
                 ke[K_TAKEN_DVL] = call
             n_dvl += 1
@@ -548,6 +555,8 @@ class Stretch:
         v[K_LEVER_X] = float(f.lever_arm[0])
         v[K_XD], v[K_PSID], v[K_YDOTD] = sp.x_d, sp.psi_d, law[0]
         v[K_ZD] = sp.z_d if law[4] is None else law[4]
+        if not v[K_ZD] <= depth_limit_py(fu.water_depth):   # (held off the floor: Python's)
+            return None
         v[K_HOLD], v[K_STANDOFF] = (1.0 if law[3] else 0.0), self.config.min_standoff_m
         v[K_NO_LOOK] = 0.0 if looks else 1.0
         v[K_DT], v[K_THRUST_ON] = self.config.period_s, 1.0
@@ -607,6 +616,7 @@ class Stretch:
             return
         ke = kit[8].tolist()
         self._health_t = ke[K_HEALTH_T]   # (a check found quiet compiled: health_quiet_nb)
+        self._hold_depth()   # (the floor the stretch's DVL rows showed: none held z_d off)
         fu = self.fusion
         seen = self._kit_seen
         # the intake's objects (also of a broken tick's intake: its stage goes on from them)
