@@ -240,10 +240,12 @@ FLOOR_MARGIN_M = 1.0
 @njit("float64(float64)", cache=True)
 def depth_limit(water_m: float) -> float:
     """The deepest z_d the depth law asks for in water ``water_m`` deep (m; ``inf``: not
-    known, no limit): ``water_m - FLOOR_MARGIN_M``, m. Compiled for the engine's quiet tick
+    known, no limit): ``water_m - FLOOR_MARGIN_M``, m, and no higher than the surface (0 m:
+    water shallower than the margin leaves the vehicle only the surface). Compiled for the engine's quiet tick
     (core.engine.stretch: whether a DVL sample's floor holds z_d off, which breaks the
     stretch); the Python (:func:`check_floor`, the engine's law) calls its ``py_func``."""
-    return water_m - FLOOR_MARGIN_M
+    deepest = water_m - FLOOR_MARGIN_M
+    return deepest if deepest > 0.0 else 0.0
 
 
 depth_limit_py = depth_limit.py_func

@@ -395,7 +395,8 @@ def dump_linkfile(lf: LinkFile) -> str:
             continue
         out.append(f"\n[{table}]")
         for f in dataclasses.fields(cfg):
-            out.append(f"{f.name} = {_toml_value(getattr(cfg, f.name))}")
+            if getattr(cfg, f.name) is not None:   # (an optional key not given: TOML has no none)
+                out.append(f"{f.name} = {_toml_value(getattr(cfg, f.name))}")
     if lf.mount is not None:
         from core.fields import as_table
         out.append("\n[mount]")

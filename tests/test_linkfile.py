@@ -89,7 +89,7 @@ def test_readme_example_is_a_valid_link_file():
     (('kind = "oculus"', 'kind = "gemini"'), r"\[sonar\] kind: 'gemini' is not one of 'oculus', 'glf'"),
     (('N_full = 8.0', 'N_full = -8.0'), r"\[autopilot\] N_full: -8 is out of bounds \(0, 10000\] N m"),
     (('target_system = 1', 'target_system = 0'), r"\[autopilot\] target_system: 0 is out of bounds \[1, 255\]"),
-    (('mounting_deg = 45.0', 'mounting = 45.0'), r"\[dvl\] mounting: unknown key \(known: port, format, baud, mounting_deg, stale_s, kind, host, tcp_port, model\)$"),
+    (('mounting_deg = 45.0', 'mounting = 45.0'), r"\[dvl\] mounting: unknown key \(known: port, format, baud, mounting_deg, stale_s, kind, host, tcp_port, model, floor_depth_m\)$"),
     (('url = "udpin:0.0.0.0:14550"', ''), r"\[autopilot\] url: missing \(required\)"),
     (('[gyro]', '[fog]'), r"unknown table \[fog\]"),
     (('url = "udpin:0.0.0.0:14550"', 'url = "14550"'), r"\[autopilot\] url: expected a pymavlink connection string"),

@@ -292,10 +292,10 @@ def test_hull_contact_is_only_found_within_the_hulls_reach_of_an_obstacle():
 
 def _contact_test_every_tick(sim: Simulator) -> None:
     """The hull's reach made infinite: hull_contact is run after every physics tick."""
-    world, hull, faces, posts = sim._obstacles
+    world, hull, faces, posts, floor = sim._obstacles
     faces = faces.copy()
     faces[:, 4] = np.inf
-    sim._obstacles = (world, hull, faces, posts)
+    sim._obstacles = (world, hull, faces, posts, floor)
 
 
 def test_a_drift_into_a_wall_and_a_post_in_a_current_is_the_same_without_the_reach_test():

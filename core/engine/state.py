@@ -132,6 +132,8 @@ NOT_STATE: dict[str, dict[str, tuple[str, str]]] = {
         "lever_arm": (CONFIG, "EngineConfig.lever_arm"),
         "_model": (CONFIG, "EngineConfig.model"),
         "approach_speed_mps": (CONFIG, "EngineConfig.approach_speed_mps"),
+        "depth_limit": (DERIVED, "the depth law's floor, made again every tick from the "
+                                 "fusion's water depth (Engine._hold_depth)"),
         "_k": (DERIVED, "the gains in force as the compiled laws take them, kept by identity"),
         "_work": (DERIVED, "_I, _fi, _sat and _steady in one array (those four are its "
                            "views), and the last tick's raw thrust and integral force (the "
@@ -146,6 +148,7 @@ NOT_STATE: dict[str, dict[str, tuple[str, str]]] = {
                          "again), the latest samples' floats and the last fix (the state's "
                          "_dvl ... _fix_var, read from it) and the history's place in _ring"),
         "_stv": (DERIVED, "_st as a memoryview (the intake's stores)"),
+        "floor_stated_m": (CONFIG, "EngineConfig.floor_depth_m (in _st)"),
         "_est_v": (DERIVED, "a view of _st: the last tick's estimate"),
         "_ring": (DERIVED, "the tick history's ring (the state's _ticks, made from it)"),
         "_dvl_s": (DERIVED, "the state's _dvl (its property's)"),
