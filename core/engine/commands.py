@@ -268,48 +268,6 @@ class Commands:
             known.append((PING360_RANGE.hi, "a Ping360's rated range"))
         return min(known) if known else (math.inf, "")
 
-    def water_depth(self) -> tuple[float, str]:
-        """The water's depth as the core knows it, m, and whence (``inf``, "": not known): the
-        shallower of the floor the DVL last showed (the depth of CO then plus its altitude,
-        :func:`core.fusion.note_floor`) and the configured ``floor_depth_m``. What z_d is
-        bounded by (:func:`core.control.check_floor`) and the depth law held above
-        (:meth:`_hold_depth`)."""
-        fu = self.fusion
-        seen, stated = fu.floor_seen, fu.floor_stated_m
-        if seen is not None and seen[0] <= stated:
-            return seen[0], f"as the DVL's altitude showed it at {seen[1]:.2f} s"
-        if stated < math.inf:
-            return stated, "as configured (floor_depth_m)"
-        return math.inf, ""
-
-    def _floor_note(self, applied: dict) -> dict:
-        """A set's ack's ``note`` when it set z_d with no floor known (nothing refused it but
-        the bound of 100 m), else nothing."""
-        if "z_d" not in applied or self.fusion.water_depth < math.inf:
-            return {}
-        return {"note": "no floor known yet (no DVL altitude taken, no floor_depth_m "
-                        "configured): z_d is bounded by 100 m only"}
-
-    def _hold_depth(self) -> None:
-        """The depth law held above the floor (every tick's estimate; a quiet stretch's end,
-        core.engine.stretch): the follower's ``depth_limit`` the water's depth known less
-        :data:`core.control.FLOOR_MARGIN_M`, so that a floor risen under the vehicle since z_d
-        was set holds the law off it (the setpoint itself unchanged). Alerted once as the
-        hold begins (a warning, with the floor and whence) and as it ends (info)."""
-        f = self.follower
-        lim = f.depth_limit = depth_limit_py(self.fusion.water_depth)
-        z_d = f.setpoint.z_d
-        held = lim if z_d > lim else None
-        if (held is None) != (self._floor_hold is None):
-            if held is not None:
-                water, whence = self.water_depth()
-                self._alert("warning", f"z_d {z_d:g} m held at {held:.2f} m: the floor is "
-                                       f"{water:.2f} m deep ({whence}), z_d at most "
-                                       f"{FLOOR_MARGIN_M:g} m above it")
-            else:
-                self._alert("info", f"z_d {z_d:g} m no longer held off the floor")
-        self._floor_hold = held
-
     def _steers_on_fixes(self) -> bool:
         """Whether the mode in force steers on the sonar's fixes, so that a detector change
         that loses the wall is refused (:meth:`_detector_blinds`): every mode whose control
@@ -384,3 +342,45 @@ class Commands:
 
     def _defaults_toml(self) -> str:
         return defaults_toml(self.follower.setpoint, self.follower.gains, self.detector.config)
+
+    def water_depth(self) -> tuple[float, str]:
+        """The water's depth as the core knows it, m, and whence (``inf``, "": not known): the
+        shallower of the floor the DVL last showed (the depth of CO then plus its altitude,
+        :func:`core.fusion.note_floor`) and the configured ``floor_depth_m``. What z_d is
+        bounded by (:func:`core.control.check_floor`) and the depth law held above
+        (:meth:`_hold_depth`)."""
+        fu = self.fusion
+        seen, stated = fu.floor_seen, fu.floor_stated_m
+        if seen is not None and seen[0] <= stated:
+            return seen[0], f"as the DVL's altitude showed it at {seen[1]:.2f} s"
+        if stated < math.inf:
+            return stated, "as configured (floor_depth_m)"
+        return math.inf, ""
+
+    def _floor_note(self, applied: dict) -> dict:
+        """A set's ack's ``note`` when it set z_d with no floor known (nothing refused it but
+        the bound of 100 m), else nothing."""
+        if "z_d" not in applied or self.fusion.water_depth < math.inf:
+            return {}
+        return {"note": "no floor known yet (no DVL altitude taken, no floor_depth_m "
+                        "configured): z_d is bounded by 100 m only"}
+
+    def _hold_depth(self) -> None:
+        """The depth law held above the floor (every tick's estimate; a quiet stretch's end,
+        core.engine.stretch): the follower's ``depth_limit`` the water's depth known less
+        :data:`core.control.FLOOR_MARGIN_M`, so that a floor risen under the vehicle since z_d
+        was set holds the law off it (the setpoint itself unchanged). Alerted once as the
+        hold begins (a warning, with the floor and whence) and as it ends (info)."""
+        f = self.follower
+        lim = f.depth_limit = depth_limit_py(self.fusion.water_depth)
+        z_d = f.setpoint.z_d
+        held = lim if z_d > lim else None
+        if (held is None) != (self._floor_hold is None):
+            if held is not None:
+                water, whence = self.water_depth()
+                self._alert("warning", f"z_d {z_d:g} m held at {held:.2f} m: the floor is "
+                                       f"{water:.2f} m deep ({whence}), z_d at most "
+                                       f"{FLOOR_MARGIN_M:g} m above it")
+            else:
+                self._alert("info", f"z_d {z_d:g} m no longer held off the floor")
+        self._floor_hold = held
