@@ -11,7 +11,8 @@ import numpy as np
 
 import math
 
-from core.control import FLOOR_MARGIN_M, check_floor, check_reach, check_standoff, depth_limit_py
+from core.control import check_reach, check_standoff
+from core.control import FLOOR_MARGIN_M, check_floor, depth_limit_py   # (the floor's rule)
 from core.limits import PING360_RANGE
 from core.validate import ParameterError
 from core.jsonable import jsonable
