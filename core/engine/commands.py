@@ -12,13 +12,13 @@ import numpy as np
 import math
 
 from core.control import check_reach, check_standoff
-from core.control import FLOOR_MARGIN_M, check_floor, depth_limit_py   # (the floor's rule)
 from core.limits import PING360_RANGE
 from core.validate import ParameterError
 from core.jsonable import jsonable
 from core.modes import ARM_FROM, DISARMED, FAILSAFE, IDENT, SEARCHING
 from core.engine.defaults_file import defaults_toml
 from core.engine.config import DETECTOR_KEYS, GAIN_KEYS, SETPOINT_KEYS
+from core.control import FLOOR_MARGIN_M, check_floor, depth_limit_py   # (the floor's rule)
 
 
 #: the operator's commands: op -> the name of its handler (a method of the engine), in the
