@@ -128,9 +128,9 @@ DEEP_CURRENT = parse_scenario(BUILTINS["paper-calm"].replace("z_d = 0.75", "z_d 
                               + "\n[current]\nspeed_mps = 0.1\ndirection_deg = 0.0\n",
                               "deep-current", "test")
 
-#: the floor rises under the vehicle from 4 m to 2.6 m between 25 and 53 s (0.05 m/s: the
-#: DVL sees it coming), then stays
 def _rising_floor(eng, sim):
+    """The floor rises under the vehicle from 4 m to 2.6 m between 25 and 53 s (0.05 m/s: the
+    DVL sees it coming), then stays."""
     t = sim.t
     floor = 4.0 - 0.05 * min(max(t - 25.0, 0.0), 28.0)
     if sim.world.floor_depth != floor:
@@ -143,7 +143,10 @@ _RISING: dict = {}
 @pytest.mark.parametrize("quiet", [False, True])
 def test_a_floor_rising_under_the_vehicle_holds_the_depth_law_off_it(quiet):
     """Before the mend the vehicle held 2.5 m: the DVL's lock went at a floor of 3 m (the
-    navigation FAILSAFE) and the floor met the hull at 2.65 m."""
+    navigation FAILSAFE at 46.02 s) and the floor met the hull at 2.65 m (54 contacts from
+    51.95 s). Now the depth law follows the floor 1 m above it, the lock kept, SERVOING; the
+    compiled quiet tick runs until the floor holds z_d (its prescan breaks there) and is
+    Python's while it does."""
     eng, sim, ticks, deepest = _fly(75.0, _rising_floor, quiet, DEEP_CURRENT)
     assert sim.world.floor_depth == pytest.approx(2.6)
     assert not sim.contacts, sim.contacts
