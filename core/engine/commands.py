@@ -18,6 +18,7 @@ from core.jsonable import jsonable
 from core.modes import ARM_FROM, DISARMED, FAILSAFE, IDENT, SEARCHING
 from core.engine.defaults_file import defaults_toml
 from core.engine.config import DETECTOR_KEYS, GAIN_KEYS, SETPOINT_KEYS
+from core.control import FLOOR_MARGIN_M, check_floor, depth_limit_py   # (the floor's rule)
 
 
 #: the operator's commands: op -> the name of its handler (a method of the engine), in the
@@ -78,7 +79,7 @@ class Commands:
                 applied = self._apply_set(values)
             except ValueError as exc:
                 return {"ok": False, "op": "set", "error": str(exc)}
-            return {"ok": True, "op": "set", "applied": applied}
+            return {"ok": True, "op": "set", "applied": applied, **self._floor_note(values)}
         if "key" not in cmd or "value" not in cmd:
             return {"ok": False, "op": "set", "error": "set needs 'key' and 'value'"}
         key = cmd["key"]
@@ -86,7 +87,8 @@ class Commands:
             applied = self._apply_set({key: cmd["value"]})
         except ValueError as exc:
             return {"ok": False, "op": "set", "key": key, "error": str(exc)}
-        return {"ok": True, "op": "set", "key": key, "applied": applied[key]}
+        return {"ok": True, "op": "set", "key": key, "applied": applied[key],
+                **self._floor_note(applied)}
 
     def _cmd_arm(self, cmd: dict) -> dict:
         """``arm``: the operator arms; a new start (re-checks a latched failsafe's cause).
@@ -169,8 +171,9 @@ class Commands:
         cur = self.detector.config
         det_changes = {k: v for k, v in det.as_dict().items() if v != getattr(cur, k)}
         try:
+            now = self.follower.setpoint
             self._check_settings(sp, det if det_changes else None, det_changes,
-                                 sp.x_d != self.follower.setpoint.x_d)
+                                 {k for k in ("x_d", "z_d") if getattr(sp, k) != getattr(now, k)})
         except ValueError as exc:
             return {"ok": False, "op": "revert", "error": f"revert refused, nothing changed: {exc}"}
         self.follower.setpoint, self.follower.gains = sp, g
@@ -227,7 +230,7 @@ class Commands:
                 raise ValueError(f"{key}: unknown key; known: {known}")
         g = g.replace(**gain_changes) if gain_changes else g
         det = self.detector.config.replace(**det_changes) if det_changes else None
-        self._check_settings(sp, det, det_changes, "x_d" in values)
+        self._check_settings(sp, det, det_changes, set(values))
         # all validated: apply
         self.follower.setpoint, self.follower.gains = sp, g
         if det is not None:
@@ -287,15 +290,18 @@ class Commands:
             return False
         return ms.mode != FAILSAFE or ms.failsafe.keep_clear is not None
 
-    def _check_settings(self, sp, det, det_changes: dict, x_d_changed: bool) -> None:
+    def _check_settings(self, sp, det, det_changes: dict, changed: set) -> None:
         """The operator's settings about to be in force judged against the evidence, before
         anything is applied (``set``, ``revert``): x_d beyond the minimum standoff, and within
-        the sonar's reach when it changes (an x_d in force is not judged again by a change of
-        another key); the detector's ``det`` (None: unchanged; ``det_changes`` its keys
-        changed) with its minimum range inside the standoff and keeping the wall's fix
+        the sonar's reach when it changes; z_d above the floor when it changes (a value in
+        force is not judged again by a change of another key: ``changed``, the keys set); the
+        detector's ``det`` (None: unchanged; ``det_changes`` its keys changed) with its
+        minimum range inside the standoff and keeping the wall's fix
         (:meth:`_detector_blinds`). Raises ValueError (ParameterError) naming the first."""
         check_standoff(sp.x_d, self.config.min_standoff_m)
-        if x_d_changed:
+        if "z_d" in changed:   # (the floor: as x_d's reach)
+            check_floor(sp.z_d, *self.water_depth())
+        if "x_d" in changed:
             check_reach(sp.x_d, *self.sonar_range(det if det is not None else self.detector.config))
         if det is not None and det.min_range_m > self.config.min_standoff_m:
             raise ParameterError(f"min_range_m: {det.min_range_m:g} m is beyond the minimum "
@@ -365,3 +371,45 @@ class Commands:
 
     def _defaults_toml(self) -> str:
         return defaults_toml(self.follower.setpoint, self.follower.gains, self.detector.config)
+
+    def water_depth(self) -> tuple[float, str]:
+        """The water's depth as the core knows it, m, and whence (``inf``, "": not known): the
+        shallower of the floor the DVL last showed (the depth of CO then plus its altitude,
+        :func:`core.fusion.note_floor`) and the configured ``floor_depth_m``. What z_d is
+        bounded by (:func:`core.control.check_floor`) and the depth law held above
+        (:meth:`_hold_depth`)."""
+        fu = self.fusion
+        seen, stated = fu.floor_seen, fu.floor_stated_m
+        if seen is not None and seen[0] <= stated:
+            return seen[0], f"as the DVL's altitude showed it at {seen[1]:.2f} s"
+        if stated < math.inf:
+            return stated, "as configured (floor_depth_m)"
+        return math.inf, ""
+
+    def _floor_note(self, applied: dict) -> dict:
+        """A set's ack's ``note`` when it set z_d with no floor known (nothing refused it but
+        the bound of 100 m), else nothing."""
+        if "z_d" not in applied or self.fusion.water_depth < math.inf:
+            return {}
+        return {"note": "no floor known yet (no DVL altitude taken, no floor_depth_m "
+                        "configured): z_d is bounded by 100 m only"}
+
+    def _hold_depth(self) -> None:
+        """The depth law held above the floor (every tick's estimate; a quiet stretch's end,
+        core.engine.stretch): the follower's ``depth_limit`` the water's depth known less
+        :data:`core.control.FLOOR_MARGIN_M`, so that a floor risen under the vehicle since z_d
+        was set holds the law off it (the setpoint itself unchanged). Alerted once as the
+        hold begins (a warning, with the floor and whence) and as it ends (info)."""
+        f = self.follower
+        lim = f.depth_limit = depth_limit_py(self.fusion.water_depth)
+        z_d = f.setpoint.z_d
+        held = lim if z_d > lim else None
+        if (held is None) != (self._floor_hold is None):
+            if held is not None:
+                water, whence = self.water_depth()
+                self._alert("warning", f"z_d {z_d:g} m held at {held:.2f} m: the floor is "
+                                       f"{water:.2f} m deep ({whence}), z_d at most "
+                                       f"{FLOOR_MARGIN_M:g} m above it")
+            else:
+                self._alert("info", f"z_d {z_d:g} m no longer held off the floor")
+        self._floor_hold = held

@@ -56,6 +56,8 @@ ENGINE_STATE = (
     # the engine clock, the estimate and the last fix, the last tick's outputs
     "t", "estimate", "last_fix", "tau", "tau_raw", "saturated", "tau_i", "errors",
     "ydot_d_in_force",
+    # the depth law held above the floor (core.engine.commands ``_hold_depth``)
+    "_floor_hold",
     # SEARCHING's position hold (core.station: its dead-reckoned drift and integrals)
     "station_hold",
     # a scanning sonar's (core.engine.scanning): the sector in force, the sweep being gathered
@@ -129,6 +131,8 @@ NOT_STATE: dict[str, dict[str, tuple[str, str]]] = {
         "lever_arm": (CONFIG, "EngineConfig.lever_arm"),
         "_model": (CONFIG, "EngineConfig.model"),
         "approach_speed_mps": (CONFIG, "EngineConfig.approach_speed_mps"),
+        "depth_limit": (DERIVED, "the depth law's floor, made again every tick from the "
+                                 "fusion's water depth (Engine._hold_depth)"),
         "_k": (DERIVED, "the gains in force as the compiled laws take them, kept by identity"),
         "_work": (DERIVED, "_I, _fi, _sat and _steady in one array (those four are its "
                            "views), and the last tick's raw thrust and integral force (the "
@@ -143,6 +147,7 @@ NOT_STATE: dict[str, dict[str, tuple[str, str]]] = {
                          "again), the latest samples' floats and the last fix (the state's "
                          "_dvl ... _fix_var, read from it) and the history's place in _ring"),
         "_stv": (DERIVED, "_st as a memoryview (the intake's stores)"),
+        "floor_stated_m": (CONFIG, "EngineConfig.floor_depth_m (in _st)"),
         "_est_v": (DERIVED, "a view of _st: the last tick's estimate"),
         "_ring": (DERIVED, "the tick history's ring (the state's _ticks, made from it)"),
         "_dvl_s": (DERIVED, "the state's _dvl (its property's)"),
@@ -420,13 +425,14 @@ def snapshot(engine: Any) -> EngineState:
 ADDED_SINCE = {"engine": {"_corner_run": None, "_pre_turn": None, "_detector_change": None,
                           "_end_hold": None, "_link_faults": (),
                           "beams_refused": 0, "_last_beam_t": -math.inf,
-                          "_beam_alert_t": -math.inf},
+                          "_beam_alert_t": -math.inf, "_floor_hold": None},
                "follower": {"integral_from": math.nan, "_steady": 0.0},
                "detector._gate": {"_gated": []},
                "fusion": {"_dvl_against_run": 0.0, "_dvl_against_t": 0.0,
                           "_dvl_against_rate": 0.0, "_dvl_ref_t": 0.0, "_dvl_ref_d": 0.0,
                           **dict.fromkeys(DVL_RETEST_STATE, 0.0),
-                          **dict.fromkeys(GYRO_VERDICT_STATE, 0.0)}}
+                          **dict.fromkeys(GYRO_VERDICT_STATE, 0.0),
+                          "_floor_seen_m": math.inf, "_floor_seen_t": 0.0}}
 
 
 #: state removed since version 3's first recordings, by part: read from such a recording and
