@@ -152,8 +152,15 @@ def test_a_repeated_attitude_is_no_news_and_its_boot_time_going_back_is_a_reboot
     veh.mav.attitude_send(4900, 0.0, 0.0, 0.1, 0.0, 0.0, 0.0)
     assert wait_for(lambda: ap.att.count == 2 and ap.ignored.get("repeated") == 1, 3.0), ap.ignored
     assert ap.vehicle_armed and "1 ATTITUDEs repeating the last one's boot time" in ap.link_text()
+    # the uint32 counter's extremes: its top then its wrap (49.7 days up) is no reboot
+    top = 2**32 - 1
+    veh.mav.attitude_send(top - 100, 0.0, 0.0, 0.1, 0.0, 0.0, 0.0)
+    veh.mav.attitude_send(50, 0.0, 0.0, 0.1, 0.0, 0.0, 0.0)
+    assert wait_for(lambda: ap.att.count == 4, 3.0)
+    assert ap.vehicle_armed and not [s for s in ap.drain() if isinstance(s, AutopilotText)]
+    veh.mav.attitude_send(5000, 0.0, 0.0, 0.1, 0.0, 0.0, 0.0)
     veh.mav.attitude_send(200, 0.0, 0.0, 0.1, 0.0, 0.0, 0.0)
-    assert wait_for(lambda: ap.att.count == 3, 3.0)
+    assert wait_for(lambda: ap.att.count == 6, 3.0)
     assert not ap.vehicle_armed and not ap.armed_by_core
     got = ap.drain()
     assert [s.armed for s in got if isinstance(s, AutopilotState)] == [False]

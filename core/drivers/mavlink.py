@@ -156,6 +156,9 @@ AUTOPILOT_OWN = frozenset({"HEARTBEAT", "ATTITUDE", "SCALED_PRESSURE2", "PARAM_V
 #: has rebooted (a disarmed vehicle: its heartbeat may be the part of the link lost), not a
 #: datagram reordered on the way (UDP keeps no order, but not by a second)
 REBOOT_BACKSTEP_MS = 1000
+#: ``time_boot_ms`` is a uint32: it wraps after 49.7 days up. A step back from within this of
+#: its top is the wrap, not a reboot (ms)
+BOOT_MS_WRAP_MARGIN = 60_000
 
 #: ArduSub flight modes, custom_mode -> name, from the dialect's SUB_MODE enum
 #: (``SUB_MODE_MANUAL`` = 19 -> "MANUAL").
@@ -1127,12 +1130,16 @@ class MavlinkAutopilot:
         (two routes, a router repeating: ignored and counted, it is no news of the vehicle);
         more than :data:`REBOOT_BACKSTEP_MS` back, the autopilot has rebooted: it is disarmed
         whatever its last heartbeat said (the core's arm over; an alarm says why), and the
-        attitude is taken. Returns whether to take it."""
+        attitude is taken; back from the uint32's top (:data:`BOOT_MS_WRAP_MARGIN`), the
+        counter wrapped: taken, nothing else. Returns whether to take it."""
         with self._state_lock:
             last = self._att_boot_ms
             repeated = ms == last
-            rebooted = last is not None and last - ms > REBOOT_BACKSTEP_MS
-            if last is None or ms > last or rebooted:   # (a little back: reordered, keep the newest)
+            rebooted = (last is not None and last - ms > REBOOT_BACKSTEP_MS
+                        and last < 2**32 - BOOT_MS_WRAP_MARGIN)
+            wrapped = (last is not None and last >= 2**32 - BOOT_MS_WRAP_MARGIN
+                       and ms < BOOT_MS_WRAP_MARGIN)
+            if last is None or ms > last or rebooted or wrapped:   # (a little back: reordered)
                 self._att_boot_ms = ms
             if rebooted and self._armed:
                 self._armed = self._armed_by_core = False
