@@ -23,7 +23,7 @@ import pytest
 from core.control import FLOOR_MARGIN_M
 from core.engine import Engine
 from core.modes import DISARMED, FAILSAFE, SERVOING
-from flights import Polled
+from flights import Polled, quiet_step
 from sim.scenario import BUILTINS, ScenarioError, build, parse_scenario
 from sim.simulator import Simulator
 from sim.world import World
@@ -40,7 +40,6 @@ def _fly(seconds, change=None, quiet=False, sc=CALM_CURRENT, **cfg):
     through the compiled quiet tick (``Engine.quiet_tick``) where the samples make rows.
     Returns the engine, the simulator, every tick's (mode, thrust) and the deepest true
     depth of CO, m."""
-    from core.sample_rows import rows_of_samples
     sim, link, config = build(sc, 1, "fix")
     polled = Polled(link)
     eng = Engine(polled, dataclasses.replace(config, **cfg) if cfg else config)
@@ -50,14 +49,10 @@ def _fly(seconds, change=None, quiet=False, sc=CALM_CURRENT, **cfg):
         if change is not None:
             change(eng, sim)
         link.advance(config.period_s)
-        samples = link.poll()
-        got = rows_of_samples(samples, rows) if quiet else None
-        if got is None:
-            polled.__dict__["pending"] = samples
-            eng.tick()
+        if quiet:
+            rows, _ = quiet_step(eng, polled, rows)
         else:
-            rows = got[0]
-            eng.quiet_tick(rows, got[1])
+            eng.tick()
         deepest = max(deepest, float(sim.eta[2]))
         ticks.append((eng.mode, tuple(float(v) for v in eng.tau)))
     return eng, sim, ticks, deepest
