@@ -292,6 +292,32 @@ def test_a_mode_switched_mid_flight_is_a_link_fault_and_switched_back_the_flight
         assert all(r not in (FOREIGN_ARM_REASON, CORE_ARM_REASON) for _, r, _ in ticks)
 
 
+def test_late_attitude_copies_in_a_current_keep_the_arm_and_the_flight(vehicle_in_a_current):
+    """Review 20, finding 1: one ATTITUDE 1.5 s behind the stream (a second route's copy, a
+    replay) was read as an autopilot reboot: the core disarmed while the vehicle stayed armed
+    and a 0.1 m/s current set it onto the wall (sonar clearance 0.038 m, 378 contact ticks in
+    60 s). Over real MAVLink, one copy then three in a row: ignored and counted, the flight
+    goes on, no arm-ending reason."""
+    veh, hw, eng, ticks, lock = vehicle_in_a_current
+    assert eng.command({"op": "arm"})["ok"]
+    assert wait_for(lambda: eng.armed and eng.mode == SERVOING and np.any(veh.mav.tau()), 10.0)
+    ap = hw.autopilot
+    veh.mav.inject_late_attitude(1.5)
+    veh.mav.inject_late_attitude(2.5, copies=3)
+    assert wait_for(lambda: ap.ignored.get("late", 0) == 4, 3.0), ap.ignored
+    with lock:
+        n = len(ticks)
+    assert wait_for(lambda: len(ticks) > n + 25, 3.0)
+    with lock:
+        after = ticks[n:]
+    assert all(m == SERVOING and tau.any() for m, _, tau in after), after[:3]
+    assert eng.armed and veh.mav.armed and hw.armed
+    with lock:
+        reasons = {r for _, r, _ in ticks}
+    ended = [r for r in reasons if r in (FOREIGN_ARM_REASON, CORE_ARM_REASON) or "must arm again" in r]
+    assert not ended, (ended, veh.mav.events)
+
+
 def test_a_heartbeat_gap_over_mavlink_keeps_clear_on_the_sonar_and_the_flight_resumes(
         vehicle_in_a_current):
     """The virtual vehicle's heartbeat withheld, its ATTITUDE still sent (a one-way loss: it

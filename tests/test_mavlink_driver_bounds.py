@@ -139,33 +139,122 @@ def test_the_autopilots_state_from_another_component_is_ignored_and_no_evidence_
     assert ap.last_manual != NEUTRAL and ap.vehicle_armed
 
 
-def test_a_repeated_attitude_is_no_news_and_its_boot_time_going_back_is_a_reboot_disarmed(
+def _att(veh, ms: int) -> None:
+    veh.mav.attitude_send(ms, 0.0, 0.0, 0.1, 0.0, 0.0, 0.0)
+
+
+def _texts(ap) -> list:
+    return [s for s in ap.drain() if isinstance(s, (AutopilotText, AutopilotState))]
+
+
+def test_a_repeated_attitude_is_no_news_and_a_confirmed_boot_time_going_back_is_a_reboot_disarmed(
         armed_vehicle):
     """An ATTITUDE with the last one's ``time_boot_ms`` (two routes, a router repeating) is
-    ignored and counted, not a fresh attitude; one a little back (reordered) is taken; more
-    than a second back, the autopilot has rebooted: disarmed whatever its last heartbeat said,
-    the core's arm over, an alarm naming it."""
+    ignored and counted, not a fresh attitude; one a little back (reordered) is taken. The
+    stream silent, then three in a row from a new base that began since (the autopilot
+    rebooted, its heartbeat still saying armed): disarmed, the core's arm over, an alarm naming
+    it; the first two alone change nothing (a late copy would be one of them)."""
     ap, veh, other, now = armed_vehicle
     ap.drain()
-    veh.mav.attitude_send(5000, 0.0, 0.0, 0.1, 0.0, 0.0, 0.0)
-    veh.mav.attitude_send(5000, 0.0, 0.0, 0.1, 0.0, 0.0, 0.0)
-    veh.mav.attitude_send(4900, 0.0, 0.0, 0.1, 0.0, 0.0, 0.0)
+    _att(veh, 5000)
+    _att(veh, 5000)
+    _att(veh, 4900)
     assert wait_for(lambda: ap.att.count == 2 and ap.ignored.get("repeated") == 1, 3.0), ap.ignored
     assert ap.vehicle_armed and "1 ATTITUDEs repeating the last one's boot time" in ap.link_text()
-    # the uint32 counter's extremes: its top then its wrap (49.7 days up) is no reboot
-    top = 2**32 - 1
-    veh.mav.attitude_send(top - 100, 0.0, 0.0, 0.1, 0.0, 0.0, 0.0)
-    veh.mav.attitude_send(50, 0.0, 0.0, 0.1, 0.0, 0.0, 0.0)
-    assert wait_for(lambda: ap.att.count == 4, 3.0)
-    assert ap.vehicle_armed and not [s for s in ap.drain() if isinstance(s, AutopilotText)]
-    veh.mav.attitude_send(5000, 0.0, 0.0, 0.1, 0.0, 0.0, 0.0)
-    veh.mav.attitude_send(200, 0.0, 0.0, 0.1, 0.0, 0.0, 0.0)
-    assert wait_for(lambda: ap.att.count == 6, 3.0)
+    now[0] += 2.0                       # the autopilot reboots: its stream silent 2 s
+    for i, ms in enumerate((200, 300)):
+        now[0] += 0.1
+        _att(veh, ms)
+        assert wait_for(lambda: ap.ignored.get("late") == i + 1, 3.0), ap.ignored
+    assert ap.vehicle_armed and ap.att.count == 2 and not _texts(ap)
+    now[0] += 0.1
+    _att(veh, 400)
+    assert wait_for(lambda: ap.att.count == 3, 3.0)
     assert not ap.vehicle_armed and not ap.armed_by_core
-    got = ap.drain()
+    got = _texts(ap)
     assert [s.armed for s in got if isinstance(s, AutopilotState)] == [False]
     assert [s.text for s in got if isinstance(s, AutopilotText)] == [
-        "autopilot rebooted (its ATTITUDE's boot time went back from 5.0 s to 0.2 s): disarmed"]
+        "autopilot rebooted (its ATTITUDE's boot time went back from 5.0 s to 0.4 s): disarmed"]
+
+
+def test_the_boot_time_wrapping_at_the_uint32s_top_is_no_reboot(armed_vehicle):
+    """``time_boot_ms`` wraps after 49.7 days up: the counter's top then its wrap is the next
+    ATTITUDE of the stream, taken, the arm kept, no alarm."""
+    ap, veh, other, now = armed_vehicle
+    ap.drain()
+    _att(veh, 2**32 - 100)
+    assert wait_for(lambda: ap.att.count == 1, 3.0)
+    now[0] += 0.15
+    _att(veh, 50)
+    assert wait_for(lambda: ap.att.count == 2, 3.0)
+    assert ap.vehicle_armed and not _texts(ap) and not ap.ignored
+
+
+def test_one_late_attitude_is_ignored_and_keeps_the_arm(armed_vehicle):
+    """Review 20, finding 1: one ATTITUDE 1.5 s behind the stream (a copy by a second route, a
+    buffering radio, a replay) was read as a reboot: the core disarmed while the vehicle stayed
+    armed, and a 0.1 m/s current set it onto the wall (378 contact ticks in 60 s). Late copies,
+    one or three in a row, while the stream goes on: ignored and counted, the arm kept, no
+    alarm; the stream's next taken."""
+    ap, veh, other, now = armed_vehicle
+    ap.drain()
+    for ms in (5000, 5100, 5200):
+        now[0] += 0.1
+        _att(veh, ms)
+    assert wait_for(lambda: ap.att.count == 3, 3.0)
+    _att(veh, 3700)                     # one late copy
+    now[0] += 0.1
+    _att(veh, 5300)
+    assert wait_for(lambda: ap.att.count == 4 and ap.ignored.get("late") == 1, 3.0), ap.ignored
+    for ms in (3800, 3900, 4000):       # a late route's three in a row, the stream alive
+        now[0] += 0.05
+        _att(veh, ms)
+    assert wait_for(lambda: ap.ignored.get("late") == 4, 3.0), ap.ignored
+    now[0] += 0.05
+    _att(veh, 5400)
+    assert wait_for(lambda: ap.att.count == 5, 3.0)
+    assert ap.vehicle_armed and not _texts(ap)
+    assert "4 ATTITUDEs from before the stream's last (a late copy) (last: time_boot_ms 4000 " \
+           "(the stream's 5300))" in ap.link_text()
+
+
+def test_an_attitude_far_ahead_is_ignored_and_the_repeat_rule_still_holds(armed_vehicle):
+    """One ATTITUDE whose boot time runs ahead of the clock (the uint32's top, 0.1 s after the
+    last, 10 min up) is no message of the stream: ignored and counted; before this rule it became the
+    stream's base and blinded the repeat and reboot rules for the rest of the session."""
+    ap, veh, other, now = armed_vehicle
+    ap.drain()
+    _att(veh, 600_000)
+    assert wait_for(lambda: ap.att.count == 1, 3.0)
+    now[0] += 0.1
+    _att(veh, 2**32 - 10)
+    _att(veh, 600_100)
+    _att(veh, 600_100)
+    assert wait_for(lambda: ap.att.count == 2 and ap.ignored.get("repeated") == 1
+                    and ap.ignored.get("ahead") == 1, 3.0), ap.ignored
+    assert ap.vehicle_armed and not _texts(ap)
+
+
+def test_a_delayed_route_outliving_the_direct_one_is_taken_named_and_no_reboot(armed_vehicle):
+    """The direct route falls silent and a route 5 s behind it goes on: after the old stream's
+    silence (1 s) and three in a row the delayed stream is the stream, a warning naming it; its
+    boot time is older than the silence, so no reboot: the arm kept. (A route less than 1 s
+    behind is reordered: taken as it comes.)"""
+    ap, veh, other, now = armed_vehicle
+    ap.drain()
+    t0 = now[0]
+    _att(veh, 10_000)
+    assert wait_for(lambda: ap.att.count == 1, 3.0)
+    for i in range(1, 13):              # the delayed route: 5.1 s, 5.2 s, ...
+        now[0] = t0 + 0.1 * i
+        _att(veh, 5_000 + 100 * i)
+        assert wait_for(lambda: ap.att.count + ap.ignored.get("late", 0) == 1 + i, 3.0), ap.ignored
+    assert ap.ignored.get("late") == 9 and ap.att.count == 4, (ap.ignored, ap.att.count)
+    got = _texts(ap)
+    assert ap.vehicle_armed and [s.level for s in got] == ["warning"], got
+    assert got[0].text == ("the autopilot's ATTITUDE stream moved from a boot time of 10.0 s to "
+                           "6.0 s (the old stream silent 1.0 s; no reboot: the new one is older "
+                           "than that)"), got[0].text
 
 
 def test_absurd_scaled_pressure2_is_refused_and_scaled_pressure_is_not_read(hostile):

@@ -144,7 +144,9 @@ UDP_PEER_TIMEOUT_S = 10.0
 #: as its health's detail names them.
 IGNORED_KINDS = {"foreign": "from other systems", "unknown": "of message ids not in the dialect",
                  "component": "of the autopilot's state from other components",
-                 "repeated": "ATTITUDEs repeating the last one's boot time"}
+                 "repeated": "ATTITUDEs repeating the last one's boot time",
+                 "late": "ATTITUDEs from before the stream's last (a late copy)",
+                 "ahead": "ATTITUDEs whose boot time runs ahead of the clock"}
 
 #: the autopilot's own state: taken only from its component (``target_component``); the same
 #: messages from another component of the vehicle's system (a camera, a companion computer, a
@@ -152,13 +154,44 @@ IGNORED_KINDS = {"foreign": "from other systems", "unknown": "of message ids not
 #: evidence that it takes the core's commands (core.hwlink ``takes_commands``)
 AUTOPILOT_OWN = frozenset({"HEARTBEAT", "ATTITUDE", "SCALED_PRESSURE2", "PARAM_VALUE"})
 
-#: an ATTITUDE whose ``time_boot_ms`` is this much, ms, before the last one's: the autopilot
-#: has rebooted (a disarmed vehicle: its heartbeat may be the part of the link lost), not a
-#: datagram reordered on the way (UDP keeps no order, but not by a second)
+#: an ATTITUDE whose ``time_boot_ms`` is this much, ms, before the last one's is no datagram
+#: reordered on the way (UDP keeps no order, but not by a second): a late copy (a second route,
+#: a buffering radio, a replay) or, confirmed (:data:`REBOOT_CONFIRM`), the autopilot rebooted
 REBOOT_BACKSTEP_MS = 1000
 #: ``time_boot_ms`` is a uint32: it wraps after 49.7 days up. A step back from within this of
-#: its top is the wrap, not a reboot (ms)
+#: its top to within this of 0 is the wrap, not a reboot (ms)
 BOOT_MS_WRAP_MARGIN = 60_000
+#: an ATTITUDE's boot time can run ahead of the last one's by the time between their arrivals
+#: and this much more (ms: one message delivered late, the next on time); further ahead it is
+#: no message of the stream (a far-future boot time would blind the repeat and reboot rules)
+BOOT_MS_AHEAD_SLACK_MS = 1000
+#: a boot time that leaves the stream (further back than :data:`REBOOT_BACKSTEP_MS`, or ahead)
+#: starts a new stream only after this many ATTITUDEs in a row continue it, while the old stream
+#: has been silent for :data:`BOOT_STREAM_GAP_S`: one late or stray ATTITUDE changes nothing
+REBOOT_CONFIRM = 3
+#: the old stream gone: no ATTITUDE in sequence with it for this long, s
+BOOT_STREAM_GAP_S = 1.0
+
+def boot_time_step(last_ms: int | None, elapsed_s: float, ms: int) -> str:
+    """An ATTITUDE's ``time_boot_ms`` (ms) against the stream's last one taken (``last_ms``,
+    received ``elapsed_s`` s ago; None before any): "next" (in sequence: later, by at most the
+    time since plus :data:`BOOT_MS_AHEAD_SLACK_MS`; across the uint32's wrap too,
+    :data:`BOOT_MS_WRAP_MARGIN`), "repeated" (the same: a copy), "reordered" (at most
+    :data:`REBOOT_BACKSTEP_MS` back), "back" (further back: a late copy or a reboot) or
+    "ahead" (further ahead than the clock allows)."""
+    if last_ms is None:
+        return "next"
+    d = ms - last_ms
+    if last_ms >= 2**32 - BOOT_MS_WRAP_MARGIN and ms < BOOT_MS_WRAP_MARGIN:
+        d += 2**32      # (the counter wrapped)
+    elif last_ms < BOOT_MS_WRAP_MARGIN and ms >= 2**32 - BOOT_MS_WRAP_MARGIN:
+        d -= 2**32      # (one from before the wrap, reordered)
+    if d == 0:
+        return "repeated"
+    if d > 0:
+        return "next" if d <= max(elapsed_s, 0.0) * 1000.0 + BOOT_MS_AHEAD_SLACK_MS else "ahead"
+    return "reordered" if -d <= REBOOT_BACKSTEP_MS else "back"
+
 
 #: ArduSub flight modes, custom_mode -> name, from the dialect's SUB_MODE enum
 #: (``SUB_MODE_MANUAL`` = 19 -> "MANUAL").
@@ -518,8 +551,12 @@ class MavlinkAutopilot:
         self.heartbeats_sent = 0
         self._armed = False
         self._armed_by_core = False
-        #: the last ATTITUDE's time_boot_ms, ms (:meth:`_attitude_boot_time`; None before one)
+        #: the stream's last ATTITUDE time_boot_ms, ms, and its arrival, s
+        #: (:meth:`_attitude_boot_time`; None before one)
         self._att_boot_ms: int | None = None
+        self._att_boot_t = -math.inf
+        #: a new stream's candidate: its last boot time, ms, arrival, s, and how many in a row
+        self._boot_candidate: tuple[int, float, int] | None = None
         self.mode = ""
         self._mode_t = clock()
         self.params: dict[str, float] = {}
@@ -1126,31 +1163,59 @@ class MavlinkAutopilot:
                 and int(getattr(msg, "target_component", 0) or 0) in (self.compid, 0))
 
     def _attitude_boot_time(self, ms: int, t: float) -> bool:
-        """An ATTITUDE's ``time_boot_ms`` against the last one taken: the same again is a copy
-        (two routes, a router repeating: ignored and counted, it is no news of the vehicle);
-        more than :data:`REBOOT_BACKSTEP_MS` back, the autopilot has rebooted: it is disarmed
-        whatever its last heartbeat said (the core's arm over; an alarm says why), and the
-        attitude is taken; back from the uint32's top (:data:`BOOT_MS_WRAP_MARGIN`), the
-        counter wrapped: taken, nothing else. Returns whether to take it."""
+        """An ATTITUDE's ``time_boot_ms`` against the stream's (:func:`boot_time_step`),
+        received at ``t`` s. In sequence or a little back (reordered): taken. The same again: a
+        copy (two routes, a router repeating), ignored and counted: no news of the vehicle.
+        Further back or ahead: ignored and counted ("late", "ahead"), a candidate of a new stream,
+        which starts only when :data:`REBOOT_CONFIRM` in a row continue it while the old stream
+        has been silent :data:`BOOT_STREAM_GAP_S` (one late copy, a second route's, a replay,
+        changes nothing: review 20 finding 1, one such ATTITUDE disarmed a vehicle in a
+        current). A new stream that began after the old one fell silent (its boot time within
+        the time since, plus :data:`BOOT_MS_AHEAD_SLACK_MS`) is the autopilot rebooted: it is
+        disarmed whatever its last heartbeat said (the core's arm over; an alarm says why).
+        Any other (a delayed route outliving the direct one) is taken as the stream, named.
+        Returns whether to take it."""
         with self._state_lock:
-            last = self._att_boot_ms
-            repeated = ms == last
-            rebooted = (last is not None and last - ms > REBOOT_BACKSTEP_MS
-                        and last < 2**32 - BOOT_MS_WRAP_MARGIN)
-            wrapped = (last is not None and last >= 2**32 - BOOT_MS_WRAP_MARGIN
-                       and ms < BOOT_MS_WRAP_MARGIN)
-            if last is None or ms > last or rebooted or wrapped:   # (a little back: reordered)
-                self._att_boot_ms = ms
-            if rebooted and self._armed:
+            last, last_t = self._att_boot_ms, self._att_boot_t
+            step = boot_time_step(last, t - last_t, ms)
+            if step in ("back", "ahead"):
+                step = self._new_boot_stream(step, ms, t)
+            if step in ("next", "rebooted", "rebased"):
+                self._att_boot_ms, self._att_boot_t = ms, t
+                self._boot_candidate = None
+            if step == "rebooted" and self._armed:
                 self._armed = self._armed_by_core = False
                 self._samples.append(AutopilotState(t=t, armed=False, mode=self.mode))
                 self._samples.append(AutopilotText(
                     t=t, level="alarm",
                     text=f"autopilot rebooted (its ATTITUDE's boot time went back from "
                          f"{last / 1000:.1f} s to {ms / 1000:.1f} s): disarmed"))
-        if repeated:
-            self._ignore("repeated", f"time_boot_ms {ms}")
-        return not repeated
+            elif step == "rebased":
+                self._samples.append(AutopilotText(
+                    t=t, level="warning",
+                    text=f"the autopilot's ATTITUDE stream moved from a boot time of "
+                         f"{last / 1000:.1f} s to {ms / 1000:.1f} s (the old stream silent "
+                         f"{t - last_t:.1f} s; no reboot: the new one is older than that)"))
+        if step in ("repeated", "late", "ahead"):
+            self._ignore(step, f"time_boot_ms {ms}" + (f" (the stream's {last})" if step != "repeated" else ""))
+        return step not in ("repeated", "late", "ahead")
+
+    def _new_boot_stream(self, step: str, ms: int, t: float) -> str:
+        """A boot time off the stream ("back" or "ahead" of :func:`boot_time_step`), under the
+        state lock: "late" / "ahead" (ignored: the candidate of a new stream counted on), or,
+        the :data:`REBOOT_CONFIRM`-th in a row in sequence with each other, the old stream
+        silent :data:`BOOT_STREAM_GAP_S`: "rebooted" (the new stream began since the old one
+        fell silent) or "rebased" (it did not: a delayed route's)."""
+        cand = self._boot_candidate
+        n = 1
+        if cand is not None and boot_time_step(cand[0], t - cand[1], ms) == "next":
+            n = cand[2] + 1
+        self._boot_candidate = (ms, t, n)
+        silent = t - self._att_boot_t
+        if n < REBOOT_CONFIRM or silent < BOOT_STREAM_GAP_S:
+            return "late" if step == "back" else "ahead"
+        began_since = step == "back" and ms <= silent * 1000.0 + BOOT_MS_AHEAD_SLACK_MS
+        return "rebooted" if began_since else "rebased"
 
     def _take_yaw_rate(self, yawspeed: float, t: float) -> None:
         """ATTITUDE's yawspeed (rad/s) as a :class:`GyroSample`, bounded by the autopilot's gyro

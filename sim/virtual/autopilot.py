@@ -326,6 +326,21 @@ class MavlinkVehicle:
         router or a radio drops them."""
         self.inject_gap(seconds, ("HEARTBEAT",))
 
+    def inject_late_attitude(self, seconds_back: float, copies: int = 1) -> None:
+        """Fault injection: ``copies`` ATTITUDEs from ``seconds_back`` s ago, 0.1 s apart, on
+        every endpoint now (a second route's copies, a buffering radio, a replayed packet);
+        the stream goes on as before."""
+        if not (0.0 < seconds_back < 3600.0) or copies < 1:
+            raise ValueError(f"inject_late_attitude: {seconds_back!r} s back, {copies!r} copies")
+        with self._lock:
+            st, ms = self.state, self._ms()
+            for k in range(copies):
+                late = max(0, ms - int(seconds_back * 1000) + 100 * k)
+                for ep in self.endpoints:
+                    ep.conn.mav.attitude_send(late, st["phi"], st["theta"], st["psi"],
+                                              st["p"], st["q"], st["r"])
+            self._event(self.clock(), f"fault injected: {copies} ATTITUDE from {seconds_back:g} s ago")
+
     def inject_gap(self, seconds: float, messages: tuple[str, ...]) -> None:
         """Fault injection: none of ``messages`` (names, upper case: ``("HEARTBEAT",
         "ATTITUDE")``) on any endpoint for ``seconds`` from now (on its clock); the vehicle's
