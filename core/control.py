@@ -751,6 +751,23 @@ def integral_force_at_co(f_I: np.ndarray, phi: float, theta: float, psi: float) 
     return np.array((fx, fy, fz, 0.0))
 
 
+#: the law's thrust box may exceed what the link delivers by this fraction before an arm is
+#: refused (the rounding of a full-scale figure)
+AUTHORITY_MARGIN = 0.005
+AXES = ("X", "Y", "Z", "N")
+
+
+def authority_shortfall(tau_max, delivered) -> list[tuple[str, float, float]]:
+    """The axes on which the vehicle delivers less than the law's box: ``tau_max`` (X, Y, Z,
+    N: N, N m; shape (4,)) against ``delivered``, the most the link gives on each at full
+    stick (the autopilot's gains applied). Returns (axis, delivered, tau_max) for each axis
+    short by more than :data:`AUTHORITY_MARGIN`, [] when the box fits: a law that counts on
+    thrust that never arrives winds its integrators up and misjudges its thrusters (the surge
+    monitor) and its evasions (review 20, finding 5)."""
+    return [(a, float(d), float(m)) for a, d, m in zip(AXES, delivered, tau_max)
+            if not float(d) >= float(m) * (1.0 - AUTHORITY_MARGIN)]
+
+
 @njit(cache=True)
 def saturate(tau: np.ndarray, tau_max: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Clip X, Y, Z, N to +-tau_max, per DOF.

@@ -246,6 +246,29 @@ class HardwareLink:
         self.autopilot.arm()
         self.disarm_error = ""
 
+    def arm_refusal(self, tau_max) -> str | None:
+        """Why the link cannot fly the law's thrust box ``tau_max`` (X, Y, Z, N; N, N m), or
+        None: the most it delivers on each axis is the link file's full scale (at pilot gain 1)
+        times the vehicle's JS_GAIN_DEFAULT (JS_THR_GAIN on heave) as ArduSub applies them
+        (:class:`core.drivers.mavlink.ManualScaling`), read first (up to the ACK timeout; until
+        read, gain 1 is assumed, as the driver does). The engine refuses the arm on it
+        (:func:`core.control.authority_shortfall`): ArduSub's default gain 0.5 with a full
+        scale equal to the law's box delivers half of it."""
+        from core.control import authority_shortfall
+        ap = self.autopilot
+        ap.wait_params(ap.ack_timeout_s)
+        sc = ap.effective_scaling
+        short = authority_shortfall(tau_max, (sc.X_full, sc.Y_full, sc.Z_full, sc.N_full))
+        if not short:
+            return None
+        full = self.linkfile.autopilot
+        axes = "; ".join(f"{a} at most {d:.1f} of {m:.1f} {'N m' if a == 'N' else 'N'} "
+                         f"({a}_full {getattr(full, a + '_full'):g})" for a, d, m in short)
+        return (f"the vehicle cannot deliver the law's thrust (tau_max): {axes}, at "
+                f"JS_GAIN_DEFAULT {ap.gain:g}: set JS_GAIN_DEFAULT (and JS_GAIN_MAX) to 1.0 "
+                f"on the vehicle, or the link file's full scale to the force it gives at full "
+                f"stick at gain 1, or lower the model's tau_max to what it delivers")
+
     def disarm(self) -> None:
         """Zero thrust at once, then disarm; a missing acknowledgement is recorded, not raised."""
         try:

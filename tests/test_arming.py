@@ -108,16 +108,18 @@ def test_disarm_and_stop_end_the_operators_arm_whatever_the_autopilot_says(op):
 
 # ------------------------------------------------------------------------------ real MAVLink
 @pytest.fixture
-def vehicle_in_a_current(tmp_path):
+def vehicle_in_a_current(tmp_path, request):
     """The virtual vehicle (paper-calm with the current) with a ground-station port, the
-    core's HardwareLink and engine ticking in real time, each tick's (mode, tau) kept."""
+    core's HardwareLink and engine ticking in real time, each tick's (mode, tau) kept; its
+    JS_GAIN_DEFAULT the test's (indirect) parameter, else 1.0."""
     from core.hwlink import HardwareLink
     from sim.virtual import VirtualVehicle
     sc = tmp_path / "current.toml"
     sc.write_text(f"[current]\nspeed_mps = {CURRENT['speed_mps']}\n"
                   f"direction_deg = {CURRENT['direction_deg']}\n")
     port = free_udp_port()
-    veh = VirtualVehicle(str(sc), tmp_path / "dev", gcs_port=port).start()
+    veh = VirtualVehicle(str(sc), tmp_path / "dev", gcs_port=port,
+                         js_gain=getattr(request, "param", 1.0)).start()
     hw = HardwareLink(veh.write_linkfile(tmp_path / "link.toml"))
     eng = Engine(hw, veh.engine_config)
     ticks: list[tuple[str, str, np.ndarray]] = []
@@ -302,6 +304,32 @@ def test_vehicle_armed_from_a_ground_station_leaves_the_core_disarmed_then_the_o
         assert math.isfinite(eng.t)
     finally:
         gcs.close()
+
+
+@pytest.mark.parametrize("vehicle_in_a_current", [0.5], indirect=True)
+def test_arm_refused_when_the_pilot_gain_leaves_half_the_laws_thrust(vehicle_in_a_current):
+    """Review 20, finding 5: the link file's full scale equal to the law's box (40, 20, 40, 8)
+    at ArduSub's default JS_GAIN_DEFAULT 0.5 delivers half of it: the law, its integrators, the
+    surge monitor and the evasions would count on thrust that never arrives. The arm is refused
+    before anything is sent, each short axis named with the fix; nothing changed (DISARMED,
+    the vehicle disarmed, zero thrust) while a 0.2 m/s current sets it in."""
+    veh, hw, eng, ticks, lock, port = vehicle_in_a_current
+    got = eng.command({"op": "arm"})
+    assert not got["ok"], got
+    assert got["error"] == (
+        "cannot arm: the vehicle cannot deliver the law's thrust (tau_max): X at most 20.0 of "
+        "40.0 N (X_full 40); Y at most 10.0 of 20.0 N (Y_full 20); Z at most 20.0 of 40.0 N "
+        "(Z_full 40); N at most 4.0 of 8.0 N m (N_full 8), at JS_GAIN_DEFAULT 0.5: set "
+        "JS_GAIN_DEFAULT (and JS_GAIN_MAX) to 1.0 on the vehicle, or the link file's full scale "
+        "to the force it gives at full stick at gain 1, or lower the model's tau_max to what it "
+        "delivers; nothing changed"), got["error"]
+    with lock:
+        n = len(ticks)
+    assert wait_for(lambda: len(ticks) > n + 20, 3.0)
+    with lock:
+        assert all(m == DISARMED and not tau.any() for m, _, tau in ticks[n:])
+    assert not eng.mode_state.operator_armed and not veh.mav.armed and not hw.armed
+    assert not veh.mav.tau().any()
 
 
 def test_a_recording_begun_while_armed_replays_armed(tmp_path):

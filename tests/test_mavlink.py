@@ -361,8 +361,8 @@ def test_signed_link_through_link_file_and_virtual_vehicle(tmp_path):
         assert wait_for(lambda: hw.autopilot.vehicle_seen, 3.0)
         hw.arm()
         assert hw.armed and veh.mav.armed
-        hw.send_tau(np.array([0.0, 5.0, 0.0, 0.0]))  # Y_full 20 N at JS_GAIN_DEFAULT 0.5: half stick
-        assert wait_for(lambda: veh.mav.manual[1] == 500, 1.0)
+        hw.send_tau(np.array([0.0, 5.0, 0.0, 0.0]))  # Y_full 20 N at JS_GAIN_DEFAULT 1.0: a quarter
+        assert wait_for(lambda: veh.mav.manual[1] == 250, 1.0)
         assert veh.mav.conn.mav.signing.goodsig_count > 0
         hw.disarm()
         assert not veh.mav.armed

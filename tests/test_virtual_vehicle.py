@@ -100,8 +100,9 @@ def test_armed_thrust_reaches_the_simulator_and_pilot_timeout_zeroes_it(veh):
             gcs.mav.manual_control_send(1, 500, 0, 500, -250, 0)  # half surge, quarter yaw to port
             time.sleep(0.1)
         assert wait_for(lambda: veh.simulator.armed, 1.0)
-        # JS_GAIN_DEFAULT 0.5 (ArduSub's): half stick is a quarter of X_full 40 N, N_full 8 N m
-        np.testing.assert_allclose(veh.simulator.tau_command, [10.0, 0.0, 0.0, -1.0], atol=1e-9)
+        # JS_GAIN_DEFAULT 1.0 (the virtual vehicle's, set for the core): half stick is half of
+        # X_full 40 N, a quarter of N_full 8 N m
+        np.testing.assert_allclose(veh.simulator.tau_command, [20.0, 0.0, 0.0, -2.0], atol=1e-9)
         assert wait_for(lambda: not veh.mav.armed, 4.0)  # FS_PILOT_TIMEOUT 3 s
         t_disarm = next(t for t, e in veh.mav.events if "pilot input" in e)
         assert 2.9 <= t_disarm - veh.mav.last_manual_t <= 3.4  # on the vehicle's own stamps

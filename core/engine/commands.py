@@ -112,6 +112,10 @@ class Commands:
             problem = self._nav_problem(self.t, excused) or self._link_problem(self.t)
             if problem:
                 return {"ok": False, "op": "arm", "error": f"cannot arm: {problem}"}
+        refusal = getattr(self.link, "arm_refusal", None)   # (a hardware link's pre-arm check)
+        why = refusal(self.model.tau_max) if refusal is not None else None
+        if why:
+            return {"ok": False, "op": "arm", "error": f"cannot arm: {why}; nothing changed"}
         try:
             self.link.arm()
         except Exception as exc:

@@ -70,6 +70,10 @@ class VirtualVehicle:
     sonar_status_port : int or None
         UDP port on 127.0.0.1 the Oculus sends its status datagram to once a second (a real
         head broadcasts on 52102); None = no status.
+    js_gain : float
+        The autopilot's JS_GAIN_DEFAULT: 1.0, the pilot gain a wall-following core needs (its
+        full scale is the law's tau_max at gain 1; ArduSub's own default 0.5 would deliver
+        half of it, and the core refuses to arm on that: ``HardwareLink.arm_refusal``).
     """
 
     def __init__(self, scenario: str = "paper-calm", run_dir: str | os.PathLike | None = None, *,
@@ -79,7 +83,7 @@ class VirtualVehicle:
                  rho: float = 1000.0, p_atm_bar: float = 1.01325,
                  truth_out: str | os.PathLike | None = None, dvl_format: str = "pd0",
                  core_port: int = 0, gcs_port: int | None = GCS_PORT, sonar_port: int = 0,
-                 sonar_status_port: int | None = None) -> None:
+                 sonar_status_port: int | None = None, js_gain: float = 1.0) -> None:
         import tempfile
 
         from core.drivers.mavlink import ManualScaling
@@ -120,7 +124,7 @@ class VirtualVehicle:
         if gcs_port is not None:
             urls.append(f"udpout:127.0.0.1:{int(gcs_port)}")
         self.mav = MavlinkVehicle(urls, scaling=self.scaling, signing_key=signing_key,
-                                  p_atm_bar=p_atm_bar, rho=rho)
+                                  p_atm_bar=p_atm_bar, rho=rho, js_gain=js_gain)
         # state shared with the devices
         self.depth = float(self.scenario.z0)
         self.attitude = (0.0, 0.0, 0.0)
