@@ -36,7 +36,7 @@ import numpy as np
 from core.actuator_monitor import EVENTS, surge_step_sonar
 from core.control import EVADE_HEADING_DEG, evasion_control, evasion_heading, saturate
 from core.fossen import terminal_speed, wrap
-from core.fusion import Estimate, distance_rate
+from core.fusion import _GY_AGAINST_T, _GYRO_T, _HAS_GYRO, Estimate, distance_rate
 from core.engine.config import DVL_FRESH_S, EVADE_SIDE_DEG, TOO_NEAR_HYSTERESIS_M
 from core.engine.ladder import contradicts
 from core.engine.machine import (TICK_LOOKS, Calm, EvasionState, Situation,
@@ -65,6 +65,9 @@ EVADE_HOLD_BAND_M = 0.5
 #: far along the wall from where the hold began, m, dead-reckoned (:meth:`Evasion._run_bounded`:
 #: in the 16 m tank the run went on into the side wall)
 EVADE_RUN_M = 1.5
+#: ... each tick with a fresh DVL the run's speed (``EvasionState.run_mps``, dead-reckoning
+#: the run without it) moves by this share of |ydot| (50 Hz: ~2 s)
+EVADE_RUN_LEARN = 0.01
 #: stuck ahead, a turn back passes facing away from the wall: the heading it ends on is set
 #: once the heading is within this of facing away, deg
 EVADE_TURN_VIA_DEG = 30.0
@@ -74,9 +77,37 @@ EVADE_TURN_VIA_DEG = 30.0
 EVADE_SETTLE_S = 4.0
 #: the reason a fix of another wall is refused during an evasion (:meth:`Evasion._evasion_fix`)
 OTHER_WALL_REASON = "another wall during the surge evasion"
+#: an evasion flown on through a navigation FAILSAFE without the gyro steers on the
+#: autopilot's ATTITUDE while its latest sample is this fresh, s (:meth:`Evasion._heading_without_gyro`)
+ATT_FRESH_S = 0.5
+#: ... and its yaw rate is the attitude's yaw's slope over this span, s (20 Hz, 0.5 deg of
+#: noise: ~0.03 rad/s)
+ATT_RATE_SPAN_S = 0.3
+#: ... the attitude's yaws kept this long, s (a fix's capture looked up in them)
+ATT_HISTORY_S = 1.5
+#: ... the gyro is fresh while its last sample taken is this young, s (100 Hz: 10 samples
+#: missed; :func:`gyro_fresh`)
+EVADE_GYRO_FRESH_S = 0.1
+#: ... while it is, each new attitude sample moves the wall's normal in the attitude's yaw
+#: by this share of its difference with the estimate (20 Hz: ~1 s to follow)
+ATT_OFF_LEARN = 0.05
+#: ... and each accepted fix corrects the wall's normal in the attitude's yaw by this share of
+#: its disagreement (2 Hz: ~2.5 s to follow; the fixes' 1 deg of noise averaged)
+ATT_OFF_GAIN = 0.2
+_TWO_PI = 2.0 * math.pi
 #: stuck ahead (the run nose first), another wall's fix this near turns the run back, m
 #: (:meth:`Evasion._wall_ahead`: ~0.45 m/s with 16 N stuck stops within ~1 m of the turn)
 EVADE_AHEAD_M = 3.0
+
+
+def gyro_fresh(fu, t: float) -> bool:
+    """The estimator's yaw rate at ``t`` is a fresh gyro sample's: one taken within
+    :data:`EVADE_GYRO_FRESH_S`, the sonar's or the attitude's verdict not refusing the gyro
+    (beyond it ``core.fusion.dead_reckoning_inputs`` holds the last sample's rate for
+    ``gyro_timeout_s``, then 0)."""
+    st = fu._st
+    return (st[_GY_AGAINST_T] == 0.0 and st[_HAS_GYRO] != 0.0
+            and t - st[_GYRO_T] <= EVADE_GYRO_FRESH_S)
 
 
 def sonar_disagrees(e, s: Situation) -> str | None:
@@ -271,19 +302,108 @@ class Evasion:
             closing = -distance_rate(psi, phi, theta, (u, v + lever_x * r, w))
         return self.surge_monitor.update(t, X, (u, v, w, 0.0, 0.0, r), closing)
 
-    def _evade_in_link_fault(self, est: Estimate) -> np.ndarray:
-        """The link fault's keep-clear on the sonar with a surge evasion under way
-        (core.engine.ladder ``keep_clear_through_link_fault``; ``ControlLaws._law_failsafe``
-        calls it): the evasion flown on, the surge monitor fed each tick as the evasion stage
+    def _evade_in_failsafe(self, est: Estimate) -> np.ndarray:
+        """A FAILSAFE's keep-clear on the sonar with a surge evasion under way: a link fault's
+        (core.engine.ladder ``keep_clear_through_link_fault``) or a navigation one's
+        (core.engine.watchdog ``latch_failsafe``; ``ControlLaws._law_failsafe`` calls it): the
+        evasion flown on (:meth:`_evade_control`), the surge monitor fed each tick as the evasion stage
         feeds it (the ladder ends before that stage in this FAILSAFE); the surge responding
         again ends the evasion (an info alert) and the keep-clear holds off the wall with
         eqs. 7-8 from this tick."""
         if self._watch_surge(self.t, est) == "recovered":
             self.mode_state.evasion = None
-            self._alert("info", f"surge responding again: {self.surge_monitor.summary()}: the "
-                                f"link fault's keep-clear holds off the wall with eqs. 7-8")
+            why = ("the link fault's" if self.mode_state.failsafe.link_fault
+                   else "the navigation FAILSAFE's")
+            self._alert("info", f"surge responding again: {self.surge_monitor.summary()}: {why} "
+                                f"keep-clear holds off the wall with eqs. 7-8")
             return self._keep_clear_on_sonar(est)
         return self._evade_control(est)
+
+    def _evading_on_sonar_words(self, s: Situation) -> str:
+        """The words of a navigation FAILSAFE's reason when a surge evasion under way goes on
+        (core.engine.watchdog ``keep_clear_after_navigation_loss``): the surge fault, the
+        evasion's heading and hold, on what it steers without the gyro (the attitude's yaw,
+        :meth:`_heading_without_gyro`) or the DVL (the fixes' distance; the run along the
+        wall dead-reckoned at the speed it had: :meth:`_run_bounded`)."""
+        ev, est = self.mode_state.evasion, s.est
+        way = "ahead" if ev.force_N >= 0.0 else "astern"
+        hold = "holding off the wall" if ev.holding else "full sway off the wall"
+        without = []
+        if self._nav_stale("gyro", s.t):
+            att = self.fusion._att
+            without.append("its heading the autopilot's attitude yaw, corrected by the "
+                           "fixes (no gyro)" if att is not None and math.isfinite(att.psi)
+                           and s.t - att.t <= ATT_FRESH_S
+                           else "its heading from the sonar's fixes alone (no gyro, no fresh "
+                                "attitude)")
+        if self._nav_stale("dvl", s.t):
+            without.append("its distance from the sonar's fixes, its run along the wall "
+                           "dead-reckoned at the speed it had (no DVL)")
+        return (f"the surge evasion goes on (surge not responding since {ev.since:.1f} s, about "
+                f"{ev.force_N:+.0f} N {way}: yawing to {math.degrees(ev.psi_e):+.0f} deg, "
+                f"{hold}) on the sonar (a fix {s.fix_age:.1f} s old puts the wall {est.x:.2f} m "
+                f"away)" + "".join(f", {w}" for w in without)
+                + ", zero thrust if the sonar goes too")
+
+    def _heading_without_gyro(self, est: Estimate) -> Estimate:
+        """The estimate an evasion steers on (:meth:`_evade_control`): the estimate's own
+        while the gyro is fresh (:func:`gyro_fresh`); without it (its samples missing,
+        invalid or refused: the navigation FAILSAFE follows a second later, and the evasion
+        goes on through it) the estimator holds the last rate ``gyro_timeout_s``, then psi is
+        the last fix's and the yaw rate 0 (``core.fusion.dead_reckoning_inputs``), and the
+        evasion's yaw loop (``core.control.evasion_control``, 4 rad/s) swung on them:
+        ev2_gyro_invalid_70 (X stuck at 61 s, 0.1 m/s from 62 s, the gyro invalid 70-130 s),
+        flying the evasion so, 151 contacts.
+
+        The autopilot's ATTITUDE (20 Hz, 0.5 deg of yaw noise; an AHRS of its own) gives the
+        heading then: its yaw is absolute, the estimate's psi the wall's, and the difference,
+        the wall's normal in the attitude's yaw (``EvasionState.att_off``), is learnt while the
+        gyro is fresh (:data:`ATT_OFF_LEARN` of each new attitude sample's difference with the
+        estimate's psi at its time) and corrected by each accepted fix once it is gone
+        (:data:`ATT_OFF_GAIN` of the fix's psi against the attitude's yaw at its capture).
+        Without the gyro, while the attitude is fresh (its latest sample within
+        :data:`ATT_FRESH_S`), psi is the attitude's yaw less that, carried to the tick on the
+        attitude's yaw rate (its slope over :data:`ATT_RATE_SPAN_S`, ~0.03 rad/s of noise),
+        which is the law's yaw rate; the estimator's psi is set to it each tick (as the
+        scanning sonar's verdict turns it, ``WallEstimator.judge_gyro_by_attitude``), so that
+        its gate and the other-wall rule judge the fixes on it. Turned by the attitude's turn
+        alone, each fix's restart (psi at its capture, the ticks since on a yaw rate of 0) lost
+        the turn since the capture (11 deg in a 0.9 rad/s turn: the fan, held at 80 deg, lost
+        the wall). Without a fresh attitude, the estimate's (psi from the fixes alone).
+        Returns the estimate for this tick's law."""
+        ev, fu, t = self.mode_state.evasion, self.fusion, self.t
+        att = fu._att
+        if (att is None or not math.isfinite(att.psi) or not t - att.t <= ATT_FRESH_S
+                or not math.isfinite(est.psi)):
+            return est
+        hist, off, fix_t = ev.att_yaw, ev.att_off, ev.att_fix_t
+        new = not hist or hist[-1][0] != att.t
+        if new:
+            hist = tuple(h for h in hist if h[0] >= att.t - ATT_HISTORY_S) \
+                + ((float(att.t), float(att.psi)),)
+        if gyro_fresh(fu, t):
+            if new:
+                d = math.remainder(att.psi - fu.predicted_at(att.t)[1], _TWO_PI)
+                off = d if not math.isfinite(off) else \
+                    off + ATT_OFF_LEARN * math.remainder(d - off, _TWO_PI)
+                self.mode_state.evasion = _replace(ev, att_yaw=hist, att_off=off)
+            return est
+        if not math.isfinite(off):   # (no attitude while the gyro was fresh)
+            off = math.remainder(att.psi - est.psi, _TWO_PI)
+        fix = self.last_fix
+        if (fix is not None and fix.accepted and fix.t > fix_t and math.isfinite(fix.psi)
+                and hist[0][0] <= fix.t):
+            yaw = [y for ty, y in hist if ty <= fix.t][-1]
+            off += ATT_OFF_GAIN * math.remainder(yaw - fix.psi - off, _TWO_PI)
+            fix_t = fix.t
+        self.mode_state.evasion = _replace(ev, att_yaw=hist, att_off=off, att_fix_t=fix_t)
+        recent = [h for h in hist if h[0] >= att.t - ATT_RATE_SPAN_S]
+        (t0, y0), (t1, y1) = recent[0], recent[-1]
+        rate = math.remainder(y1 - y0, _TWO_PI) / (t1 - t0) if t1 > t0 else 0.0
+        turn = math.remainder(att.psi - off + rate * (t - att.t) - est.psi, _TWO_PI)
+        if turn != 0.0:
+            fu._shift_psi(turn)
+        return _replace(est, psi=est.psi + turn, r=rate)
 
     def _evasion_fix(self, fix):
         """A fix during an evasion, refused when its wall's normal lies beyond the detector's
@@ -341,8 +461,24 @@ class Evasion:
         thrust then pushes off it, the fan on the wall); stuck ahead it passes facing away from
         the wall (``turn_to``: the heading first to +-pi, then to the mirror image once within
         :data:`EVADE_TURN_VIA_DEG` of it), never the stuck thrust into the wall. Returns the
-        evasion state in force (``mode_state.evasion``), an info alert at each turn."""
-        ydot = est.ydot if math.isfinite(est.ydot) else 0.0
+        evasion state in force (``mode_state.evasion``), an info alert at each turn.
+
+        Without a fresh DVL (a navigation FAILSAFE flying the evasion on: its velocity is
+        then 0, and the run went on along the wall past its end, the sonar lost:
+        ev2_dvl_lock_loss_66) the run is dead-reckoned at the speed it had
+        (``EvasionState.run_mps``, the low-passed |ydot| of the hold while the DVL was
+        fresh, :data:`EVADE_RUN_LEARN`) the way the stuck surge drives; the turn's alert names
+        it. Not known (the DVL lost before the hold), the run is not counted."""
+        dvl_t = self._nav_t.get("dvl")
+        run = ev.run_mps
+        if dvl_t is not None and self.t - dvl_t <= DVL_FRESH_S:
+            ydot = est.ydot if math.isfinite(est.ydot) else 0.0
+            run = abs(ydot) if not math.isfinite(run) else run + EVADE_RUN_LEARN * (abs(ydot) - run)
+            how = ""
+        else:
+            ydot = math.copysign(run, ev.force_N * ev.psi_e) if math.isfinite(run) else 0.0
+            how = (f", dead-reckoned at the run's {abs(ydot):.2f} m/s without the DVL" if
+                   math.isfinite(run) else "")
         along = ev.along_m + ydot * self.config.period_s
         psi_e, turn_to = ev.psi_e, ev.turn_to
         if turn_to is not None:
@@ -354,9 +490,9 @@ class Evasion:
             else:                   # astern: through facing the wall
                 psi_e = -ev.psi_e
             self._alert("info", f"surge evasion: {along:+.1f} m along the wall since the hold "
-                                f"began: turning back to {math.degrees(-ev.psi_e):+.0f} deg "
+                                f"began{how}: turning back to {math.degrees(-ev.psi_e):+.0f} deg "
                                 f"(the stuck surge's run kept within {EVADE_RUN_M:g} m)")
-        ev = _replace(ev, along_m=along, psi_e=psi_e, turn_to=turn_to)
+        ev = _replace(ev, along_m=along, psi_e=psi_e, turn_to=turn_to, run_mps=run)
         self.mode_state.evasion = ev
         return ev
 
@@ -398,6 +534,7 @@ class Evasion:
         live evidence (:meth:`_heading_live`) and, holding, turned back to bound the run along
         the wall (:meth:`_run_bounded`)."""
         self._station_keep(est)
+        est = self._heading_without_gyro(est)
         ev = self.mode_state.evasion
         if ev.holding:
             ev = self._run_bounded(est, ev)

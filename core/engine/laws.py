@@ -81,8 +81,8 @@ class ControlLaws:
         if fs.keep_clear == "hold":
             return self._hold_off(est, z_d=0.0 if fs.action == "surface" else None)
         if fs.keep_clear == ON_SONAR:
-            if fs.link_fault and self.mode_state.evasion is not None:   # (a stuck surge:
-                return self._evade_in_link_fault(est)   # core.engine.evasion)
+            if self.mode_state.evasion is not None:   # (a stuck surge: core.engine.evasion)
+                return self._evade_in_failsafe(est)
             return self._keep_clear_on_sonar(est)
         return self._law_zero(est)
 

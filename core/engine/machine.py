@@ -111,6 +111,19 @@ class EvasionState:
     turn_to : float or None
         Stuck ahead and turning back, the heading the turn ends on, rad; meanwhile ``psi_e``
         faces away from the wall (the stuck thrust never turns through the wall).
+    att_yaw : tuple
+        Without the gyro (``Evasion._heading_without_gyro``), the autopilot's ATTITUDE yaws
+        of the last ``core.engine.evasion.ATT_HISTORY_S``, ``((t, yaw), ...)`` (s, rad);
+        () otherwise.
+    att_off : float
+        ... and the wall's normal in the attitude's yaw, rad (the estimate's psi is the
+        attitude's yaw less it), NaN until the gyro is lost.
+    att_fix_t : float
+        ... and the capture time of the last fix that corrected ``att_off``, s.
+    run_mps : float
+        Holding, the run's along-wall speed while the DVL was fresh, m/s (low-passed |ydot|):
+        without the DVL the run is dead-reckoned at it (``Evasion._run_bounded``); NaN
+        before.
     """
 
     since: float
@@ -120,6 +133,10 @@ class EvasionState:
     near_alarm: bool = False
     along_m: float = 0.0
     turn_to: float | None = None
+    att_yaw: tuple = ()
+    att_off: float = math.nan
+    att_fix_t: float = -math.inf
+    run_mps: float = math.nan
 
 
 @dataclass(frozen=True, slots=True)

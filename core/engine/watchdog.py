@@ -221,13 +221,15 @@ def keep_clear_after_navigation_loss(e, s: Situation) -> tuple[str, str]:
     """How a FAILSAFE whose navigation (or a link) is gone keeps clear of the wall, and the
     words saying so: :data:`ON_SONAR` while the sonar has a fresh fix (the gyro and the fixes
     are what a wall's distance and bearing need: with zero thrust a current sets the vehicle
-    onto the wall it still sees), else :data:`SONAR_LOST`, zero thrust until it has one.
+    onto the wall it still sees; a surge evasion under way flown on, its words
+    ``Evasion._evading_on_sonar_words``), else :data:`SONAR_LOST`, zero thrust until it has one.
     Found once a tick (``s.found``: the guard's words are its enter action's choice)."""
     found = s.found.get("keep_clear")
     if found is None:
         why = e._sonar_cannot_keep_clear(s, link=True)
         found = s.found["keep_clear"] = (
-            (ON_SONAR, e._keeping_clear_on_sonar_words(s)) if why is None else
+            (ON_SONAR, e._keeping_clear_on_sonar_words(s) if e.mode_state.evasion is None
+             else e._evading_on_sonar_words(s)) if why is None else
             (SONAR_LOST, f"zero thrust ({why}: nothing to keep clear of the wall on; on the "
                          f"sonar again at its next fix)"))
     return found
@@ -273,10 +275,16 @@ def keep_clear_after(e, s: Situation, keep: str, **changes) -> None:
 @action
 def latch_failsafe(e, s: Situation) -> None:
     """Latched (the failsafe action in force kept), keeping clear of the wall on the sonar
-    or zero thrust until the sonar has a fix (:func:`keep_clear_after_navigation_loss`), any
-    evasion over."""
-    keep_clear_after(e, s, keep_clear_after_navigation_loss(e, s)[0], latched=True)
-    e.mode_state.evasion = None
+    or zero thrust until the sonar has a fix (:func:`keep_clear_after_navigation_loss`). A
+    surge evasion under way goes on while the sonar keeps clear (``ControlLaws._law_failsafe``
+    flies it: ``Evasion._evade_in_failsafe``; eqs. 7-8 cannot back off a stuck surge: X stuck
+    at 61 s, 0.1 m/s from 62 s, the gyro invalid from 70 s, the evasion dropped here, 129
+    contacts); zero thrust (the sonar has no fresh fix) ends it, as the sonar's loss later
+    does (:func:`failsafe_wait_for_sonar`)."""
+    keep = keep_clear_after_navigation_loss(e, s)[0]
+    keep_clear_after(e, s, keep, latched=True)
+    if keep != ON_SONAR:
+        e.mode_state.evasion = None
 
 
 # -- 2. latched: the navigation FAILSAFE on the sonar ----------------------------------------
@@ -291,8 +299,9 @@ def sonar_gone_too(e, s: Situation) -> str | None:
     if why is None:
         return None
     problem = s.problem
+    over = "; the surge evasion over" if e.mode_state.evasion is not None else ""
     return (f"{why}" + (f" and {problem}" if problem else "") + ": zero thrust (nothing left "
-            f"to keep clear of the wall on; on the sonar again at its next fix)")
+            f"to keep clear of the wall on{over}; on the sonar again at its next fix)")
 
 
 @quiet("sonar_gone_too")
@@ -309,7 +318,10 @@ def sonar_gone_too_calm(e, s: Situation, calm: Calm) -> float | None:
 
 @action
 def failsafe_wait_for_sonar(e, s: Situation) -> None:
+    """Zero thrust until the sonar has a fix; a surge evasion flown on the sonar
+    (:func:`latch_failsafe`) ends: the sonar's loss is what ends it."""
     keep_clear_after(e, s, SONAR_LOST, action="zero")
+    e.mode_state.evasion = None
 
 
 @guard
