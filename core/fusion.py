@@ -372,7 +372,17 @@ _GY_END = 85
 #: yet) and that sample's time (s), and the floor stated by the configuration (a link
 #: file's or scenario's, m; ``inf`` none: ``EngineConfig.floor_depth_m``)
 _FLOOR_SEEN, _FLOOR_SEEN_T, _FLOOR_STATED = range(85, 88)
-_N_STATE = 88
+#: the autopilot's yaw's word on the gyro (:meth:`WallEstimator.judge_gyro_by_attitude`, a
+#: scanning sonar's): its window (1.0 while one is begun; its start's time, the attitude's yaw
+#: and the estimate's psi then, the yaw rate integrated since, the last tick's time; the run
+#: of windows beyond the bound, signed, and the run's first window's attitude yaw and psi);
+#: whose word refused the gyro (1.0 the attitude's, 0.0 the sonar's fixes') and the attitude's
+#: yaw psi last turned with (:meth:`WallEstimator._turn_with_attitude`): state, so that an
+#: engine restored mid-verdict goes on as the one recorded (all 0: none begun, the sonar's)
+(_AW_ON, _AW_T0, _AW_ATT, _AW_PSI, _AW_TURN, _AW_LAST, _AW_RUN, _AW_ATT0, _AW_PSI0, _GY_BY_ATT,
+ _ATT_PSI) = range(88, 99)
+_ATT_END = 99
+_N_STATE = 99
 #: the history's ring, a row a tick: its time, inputs (v1, r, phi, theta) and state (x, psi
 #: unwrapped, xdot), oldest at ``_HEAD``, ``_N`` rows
 _RT, _RV1X, _RV1Y, _RV1Z, _RR, _RPHI, _RTHETA, _RXX, _RPSI, _RXDOT = range(10)
@@ -1045,6 +1055,12 @@ GYRO_VERDICT_STATE = ("_gyro_against_run", "_gyro_against_t", "_gyro_against_rat
 #: ... and of the floor the DVL last showed (:func:`note_floor`; a recording made before it
 #: restores none: ``inf``, never seen)
 FLOOR_STATE = ("_floor_seen_m", "_floor_seen_t")
+#: ... and of the autopilot's yaw's word on the gyro (:meth:`WallEstimator.judge_gyro_by_attitude`,
+#: ``_AW_*`` ... ``_ATT_PSI``, and the attitude's yaw kept, ``_att_hist``; a recording made
+#: before them restores 0.0 and none kept: no window begun, the sonar's word)
+ATT_VERDICT_STATE = ("_att_window_on", "_att_window_t", "_att_window_att", "_att_window_psi",
+                     "_att_window_turn", "_att_window_last_t", "_att_window_run",
+                     "_att_window_att0", "_att_window_psi0", "_gyro_verdict_by_att", "_att_psi")
 
 
 class WallEstimator:
@@ -1138,12 +1154,9 @@ class WallEstimator:
         self._dvl_lost_t = None  # time of the first invalid sample after it
         self._gyro = None        # (GyroSample)
         self._att = None         # (AttitudeSample)
-        #: judge_gyro_by_attitude's window (None: none begun) and whose word refused the gyro
-        #: ("sonar": _judge_gyro_by_fix's; "attitude": judge_gyro_by_attitude's)
-        self._att_window = None
-        self._gyro_verdict_by = "sonar"
-        self._att_psi = 0.0      # (the attitude's yaw at the last tick psi turned with it)
-        self._att_hist = deque()  # ((t, the attitude's yaw) of the last GYRO_ATT_HISTORY_S)
+        #: (judge_gyro_by_attitude's window, whose word refused the gyro and the attitude's
+        #: yaw psi last turned with: _AW_ON ... _ATT_PSI in _st, 0 none begun, the sonar's)
+        self._att_q = deque()  # ((t, the attitude's yaw) of the last GYRO_ATT_HISTORY_S)
         self._depth = None       # (DepthSample)
         self._fix_t = -math.inf
         self.fixes_applied = 0
@@ -1151,13 +1164,14 @@ class WallEstimator:
         self.last_refusal = ""
 
     #: what :meth:`state` holds (the link's noise figures too: a replay's link has none)
-    _STATE = ("dr_sigma_v_mps", "dr_sigma_r", "depth_gate_m", "depth_rate_max_mps",
+    _STATE = (("dr_sigma_v_mps", "dr_sigma_r", "depth_gate_m", "depth_rate_max_mps",
               "depth_reacquire_s", "dvl_hold_s", "gyro_timeout_s", "max_fix_age_s", "history_s",
               "_depth_refused_since", "depth_refused", "depth_jumps", "last_depth_refusal",
               "_fix_var", "_dvl", "_dvl_lost_t", "_gyro", "_att", "_depth", "_ticks", "_fix_t",
               "fixes_applied", "fixes_refused", "last_refusal", "_dvl_against_run",
               "_dvl_against_t", "_dvl_against_rate", "_dvl_ref_t",
               "_dvl_ref_d") + DVL_RETEST_STATE + GYRO_VERDICT_STATE + FLOOR_STATE
+              + ATT_VERDICT_STATE + ("_att_hist",))
 
     def state(self) -> dict:
         """The estimator's state: the latest samples, the tick history since the last fix's
@@ -1203,6 +1217,11 @@ class WallEstimator:
     _floor_seen_m = _Figure(_FLOOR_SEEN)
     _floor_seen_t = _Figure(_FLOOR_SEEN_T)
     floor_stated_m = _Figure(_FLOOR_STATED)
+    # the autopilot's yaw's word on the gyro (judge_gyro_by_attitude): its window, whose word
+    # refused the gyro, the attitude's yaw psi last turned with
+    (_att_window_on, _att_window_t, _att_window_att, _att_window_psi, _att_window_turn,
+     _att_window_last_t, _att_window_run, _att_window_att0, _att_window_psi0,
+     _gyro_verdict_by_att, _att_psi) = (_Figure(i) for i in range(_AW_ON, _ATT_END))
 
     @property
     def water_depth(self) -> float:
@@ -1276,6 +1295,8 @@ class WallEstimator:
     _fix_t = _Kept(_get_fix_t, _set_fix_t)
     _fix_var = _Kept(_get_fix_var, _set_fix_var)
     _ticks = _Kept(_get_ticks, _set_ticks)
+    #: the attitude's yaw kept (judge_gyro_by_attitude): the deque itself; set, a copy of it
+    _att_hist = _Kept(lambda self: self._att_q, lambda self, v: setattr(self, "_att_q", deque(v)))
     lever_arm = _Kept(_get_lever_arm, _set_lever_arm)
 
     def _grow(self) -> None:
@@ -1530,8 +1551,8 @@ class WallEstimator:
         self._st[_HEAD], self._st[_N] = 0.0, 0.0
         self._st[_DVL_AGAINST_RUN:_SH_ERR + 1] = 0.0   # (the DVL trusted again)
         self._st[_GY_AGAINST_RUN:_GY_END] = 0.0   # (and the gyro)
-        self._att_window, self._gyro_verdict_by = None, "sonar"
-        self._att_hist.clear()
+        self._st[_AW_ON:_ATT_END] = 0.0   # (no window of the attitude's begun, the sonar's word)
+        self._att_q.clear()
         self._fix_t = -math.inf
         self._fix_var = (math.inf, math.inf)
         self.propagate(t)
@@ -1662,55 +1683,54 @@ class WallEstimator:
         attitude or the gyro is missing or stale, or the gyro already refused. Returns True
         on the tick of the verdict."""
         st = self._st
-        att, w = self._att, self._att_window
+        att = self._att
         if st[_GY_AGAINST_T] != 0.0:
-            if self._gyro_verdict_by == "attitude" and att is not None and math.isfinite(att.psi):
+            if st[_GY_BY_ATT] != 0.0 and att is not None and math.isfinite(att.psi):
                 self._turn_with_attitude(float(att.psi))
             return False
         if (att is None or not math.isfinite(att.psi) or st[_HAS_GYRO] == 0.0
                 or t - st[_GYRO_T] > st[_GYRO_TIMEOUT]):
-            self._att_window = None
+            st[_AW_ON] = 0.0
             return False
         r = float(st[_GR])
         psi_now = self._last_psi()
-        hist = self._att_hist   # (the attitude's yaw over the last GYRO_ATT_HISTORY_S)
+        psi_att = float(att.psi)
+        hist = self._att_q   # (the attitude's yaw over the last GYRO_ATT_HISTORY_S)
         if not hist or hist[-1][0] != att.t:
-            hist.append((float(att.t), float(att.psi)))
+            hist.append((float(att.t), psi_att))
             while hist[0][0] < att.t - GYRO_ATT_HISTORY_S:
                 hist.popleft()
-        if w is None:   # [the window's start: t, the attitude's yaw, the estimate's psi; the
-            # turn integrated; the last tick's t; the run (signed); the run's first window's
-            # attitude yaw and estimate's psi]
-            self._att_window = [t, float(att.psi), psi_now, 0.0, t, 0.0, 0.0, 0.0]
+        if st[_AW_ON] == 0.0:   # (the window's start; the run none)
+            st[_AW_ON:_AW_PSI0 + 1] = (1.0, t, psi_att, psi_now, 0.0, t, 0.0, 0.0, 0.0)
             return False
-        w[3] += r * (t - w[4])
-        w[4] = t
-        dt = t - w[0]
+        turn = float(st[_AW_TURN]) + r * (t - float(st[_AW_LAST]))
+        st[_AW_TURN], st[_AW_LAST] = turn, t
+        t0 = float(st[_AW_T0])
+        dt = t - t0
         if dt < GYRO_ATT_WINDOW_S:
             return False
-        seen = math.remainder(float(att.psi) - w[1], _TWO_PI)
-        grew = math.remainder(w[3] - seen, _TWO_PI)
-        run, att0, psi0 = w[5], w[6], w[7]
+        att_w, psi_w = float(st[_AW_ATT]), float(st[_AW_PSI])
+        seen = math.remainder(psi_att - att_w, _TWO_PI)
+        grew = math.remainder(turn - seen, _TWO_PI)
+        run, att0, psi0 = float(st[_AW_RUN]), float(st[_AW_ATT0]), float(st[_AW_PSI0])
         if abs(grew) > GYRO_AGAINST_RAD_S * dt:
             sg = 1.0 if grew > 0.0 else -1.0
-            run, att0, psi0 = (run + sg, att0, psi0) if run * sg > 0.0 else (sg, w[1], w[2])
+            run, att0, psi0 = (run + sg, att0, psi0) if run * sg > 0.0 else (sg, att_w, psi_w)
         else:
             run = 0.0
-        self._att_window = [t, float(att.psi), psi_now, 0.0, t, run, att0, psi0]
+        st[_AW_ON:_AW_PSI0 + 1] = (1.0, t, psi_att, psi_now, 0.0, t, run, att0, psi0)
         if abs(run) < GYRO_AGAINST_FIXES:
             return False
         st[_GY_AGAINST_RUN], st[_GY_AGAINST_T], st[_GY_AGAINST_RATE] = run, t, grew / dt
         st[_GSH_T:_GY_END] = 0.0   # (the re-test begins on the next refused sample)
-        self._gyro_verdict_by = "attitude"
-        self._att_window = None
-        self._att_psi = float(att.psi)
+        st[_AW_ON], st[_GY_BY_ATT], st[_ATT_PSI] = 0.0, 1.0, psi_att
         # psi as the last fix (or beam update) put it, turned as the attitude turned since (the
         # gyro's turn since set aside); without the attitude then, as it was when the run of
         # windows began
         at_fix = self._psi_and_yaw_at_fix()
         if at_fix is not None:
             psi0, att0 = at_fix
-        target = psi0 + math.remainder(float(att.psi) - att0, _TWO_PI)
+        target = psi0 + math.remainder(psi_att - att0, _TWO_PI)
         if math.isfinite(target) and math.isfinite(psi_now):
             self._shift_psi(math.remainder(target - psi_now, _TWO_PI))
         return True
@@ -1719,7 +1739,7 @@ class WallEstimator:
         """The estimate's psi at the last applied fix's capture (its ring row: the fix's own
         psi) and the attitude's yaw then (its last sample at or before it), rad; None when
         either is not kept."""
-        st, tf, hist = self._st, self._fix_t, self._att_hist
+        st, tf, hist = self._st, self._fix_t, self._att_q
         h, n = int(st[_HEAD]), int(st[_N])
         if not (math.isfinite(tf) and hist and hist[0][0] <= tf) or n == 0:
             return None
@@ -1746,8 +1766,9 @@ class WallEstimator:
         reckoning's yaw rate is 0 then), so that the Ping360's sector stays about the wall
         between the sweeps' fixes (psi from the fixes alone left it where the last fix put it
         while the vehicle turned: no sweep saw the wall again)."""
-        d = math.remainder(psi_att - self._att_psi, _TWO_PI)
-        self._att_psi = psi_att
+        st = self._st
+        d = math.remainder(psi_att - float(st[_ATT_PSI]), _TWO_PI)
+        st[_ATT_PSI] = psi_att
         if d != 0.0:
             self._shift_psi(d)
 
@@ -1768,7 +1789,7 @@ class WallEstimator:
         st = self._st
         if st[_GY_AGAINST_T] == 0.0:
             return ""
-        if self._gyro_verdict_by == "attitude":
+        if st[_GY_BY_ATT] != 0.0:
             return (f"the autopilot's yaw contradicts the gyro since {st[_GY_AGAINST_T]:.2f} s "
                     f"({abs(st[_GY_AGAINST_RUN]):.0f} windows of {GYRO_ATT_WINDOW_S:g} s in a "
                     f"row turned {'less' if st[_GY_AGAINST_RUN] > 0 else 'more'} than the "
@@ -1832,7 +1853,7 @@ class WallEstimator:
         if abs(run) >= GYRO_AGAINST_FIXES:
             st[_GY_AGAINST_T], st[_GY_AGAINST_RATE] = tc, grew / dt
             st[_GSH_T:_GY_END] = 0.0   # (the re-test begins on the next refused sample)
-            self._gyro_verdict_by = "sonar"
+            st[_GY_BY_ATT] = 0.0   # (the sonar's word)
         return False
 
     def _judge_gyro_bias(self, tc: float, dt: float, grew: float, disputed: bool) -> bool:
@@ -1862,6 +1883,7 @@ class WallEstimator:
         st[_GY_AGAINST_RUN], st[_GY_AGAINST_T] = st[_GYB_RUN], tc
         st[_GY_AGAINST_RATE] = st[_GYB_S] / (tc - st[_GYB_T])
         st[_GSH_T:_GY_END] = 0.0   # (the re-test begins on the next refused sample)
+        st[_GY_BY_ATT] = 0.0   # (the sonar's word: after a verdict of the attitude's retaken)
         return True
 
     def _retest_gyro(self, tc: float, psi: float, var_psi: float, applied: bool) -> None:

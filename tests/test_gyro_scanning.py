@@ -66,3 +66,76 @@ def test_a_healthy_gyro_with_a_scanning_sonar_is_never_judged():
     records, closest, eng, sim = fly(None, "deskew")
     assert eng.fusion.gyro_contradicted_t is None and eng.fusion.gyro_refused == 0
     assert {r[1] for r in records[100:]} == {"SERVOING"} and closest > 1.2
+
+
+# ---------------------------------------------------------------------------- the verdict as state
+#: the recorded flight's fault and end, s (the verdict ~1 s after the fault: two 0.5 s windows)
+REC_FAULT_S, REC_TO_S = 12.0, 16.0
+
+
+@pytest.fixture(scope="module")
+def recorded_mid_verdict(tmp_path_factory):
+    """bluerov2-wall in 0.1 m/s, its gyro flipped from 12 s, recorded with the core's record
+    command from inside the attitude's verdict (its first window beyond the bound closed, the
+    gyro not yet refused) to 16 s; a snapshot taken once the verdict refused the gyro."""
+    from core.fusion import _AW_ON, _AW_RUN
+    from core.server import CoreService
+    from core.engine.state import snapshot
+    tmp = tmp_path_factory.mktemp("gyroscan")
+    text = BUILTINS["bluerov2-wall"] + "\n[current]\nspeed_mps = 0.1\ndirection_deg = 0.0\n"
+    sc = parse_scenario(text, "bluerov2-wall-gyro-rec", "test")
+    sim, link, cfg = build(sc, 1, "image")
+    eng = Engine(_Faulty(link, REC_FAULT_S, FAULTS["flipped"]), cfg)
+    svc = CoreService(eng, None, tmp / "defaults.toml", record_dir=tmp,
+                      source={"scenario": sc.name, "seed": 1})
+    assert eng.command({"op": "arm"})["ok"]
+    st, begun, after = eng.fusion._st, None, None
+    while eng.t < REC_TO_S - 1e-9:
+        link.advance(cfg.period_s)
+        eng.tick()
+        if begun is None and st[_AW_ON] != 0.0 and st[_AW_RUN] != 0.0:
+            assert eng.fusion.gyro_contradicted_t is None
+            begun = (eng.t, float(st[_AW_RUN]))
+            assert svc.handle({"op": "record", "path": "mid.mcap"})["ok"]
+        if after is None and eng.fusion.gyro_contradicted_t is not None:
+            after = snapshot(eng), eng.fusion.gyro_verdict_words(), eng.t
+    assert begun is not None and REC_FAULT_S < begun[0] < REC_FAULT_S + 2.0, begun
+    assert after is not None and after[2] > begun[0]
+    assert svc.recording.status()["records_dropped"] == 0
+    svc.close_recording()
+    return tmp / "mid.mcap", begun, after, eng, cfg
+
+
+def test_a_recording_begun_inside_the_attitude_verdict_replays_exactly(recorded_mid_verdict):
+    """The verdict's window, its run, whose word refused the gyro, the attitude's yaw psi turns
+    with and the attitude's yaw kept are state (core.fusion ``_AW_*`` ... ``_ATT_PSI``,
+    ``_att_hist``): a recording begun with a window's run of one under way replays every tick
+    (the verdict on the same tick, the FAILSAFE after it); without them (a recording of the
+    time before: core.engine.state.ADDED_SINCE) it is not exact."""
+    from dataclasses import replace
+    from core.fusion import ATT_VERDICT_STATE
+    from tools.replay import format_report, load_inputs, replay
+    path, begun, after, eng, cfg = recorded_mid_verdict
+    inp = load_inputs(path)
+    rep = replay(inp)
+    assert rep["state_restored"] and rep["exact"], format_report(rep)
+    modes = [r["mode"] for r in rep["series"]["recorded"]]
+    assert modes[0] == "SERVOING" and FAILSAFE in modes
+    parts = dict(inp.state["parts"])
+    parts["fusion"] = {k: v for k, v in parts["fusion"].items()
+                       if k not in ATT_VERDICT_STATE + ("_att_hist",)}
+    old = replay(replace(inp, state={**inp.state, "parts": parts}))
+    assert old["state_restored"] and not old["exact"]
+
+
+def test_an_engine_restored_after_the_attitude_verdict_names_it(recorded_mid_verdict):
+    """Restored after the verdict, the engine's words on the gyro (the FAILSAFE's reason) are
+    the autopilot's yaw's, as the recorded engine's, and psi goes on turning with it."""
+    from core.engine.state import restore
+    from tools.replay import ReplayLink
+    path, begun, (state, words, t), eng, cfg = recorded_mid_verdict
+    fresh = Engine(ReplayLink(state.t, armed=True), cfg)
+    restore(fresh, state)
+    assert words.startswith("the autopilot's yaw contradicts the gyro")
+    assert fresh.fusion.gyro_verdict_words() == words
+    assert fresh.fusion._gyro_verdict_by_att == 1.0 and fresh.fusion._att_psi != 0.0

@@ -37,7 +37,7 @@ from typing import Any
 
 import numpy as np
 
-from core.fusion import DVL_RETEST_STATE, GYRO_VERDICT_STATE
+from core.fusion import ATT_VERDICT_STATE, DVL_RETEST_STATE, GYRO_VERDICT_STATE
 
 #: the schema version of :class:`EngineState` (a recording with another one is refused)
 STATE_VERSION = 3   # 2: the mode machine's state one record, mode_state; 3: WALL END's runs in time
@@ -152,14 +152,7 @@ NOT_STATE: dict[str, dict[str, tuple[str, str]]] = {
         "_ring": (DERIVED, "the tick history's ring (the state's _ticks, made from it)"),
         "_dvl_s": (DERIVED, "the state's _dvl (its property's)"),
         "_gyro_s": (DERIVED, "the state's _gyro (its property's)"),
-        "_att_window": (EPHEMERAL, "judge_gyro_by_attitude's 0.5 s window (a restored "
-                                   "engine begins a new one)"),
-        "_att_hist": (EPHEMERAL, "the attitude's yaw of the last 5 s (the verdict's psi "
-                                 "from the last fix; a restored engine keeps it anew)"),
-        "_gyro_verdict_by": (EPHEMERAL, "whose word refused the gyro, the sonar's or the "
-                                        "attitude's (its words; restored: the sonar's)"),
-        "_att_psi": (EPHEMERAL, "the attitude's yaw psi last turned with (the attitude's "
-                                "verdict; restored: psi from the fixes alone)"),
+        "_att_q": (DERIVED, "the state's _att_hist (its property's)"),
         "_att_s": (DERIVED, "the state's _att (its property's)"),
         "_depth_s": (DERIVED, "the state's _depth (its property's)"),
         "dvl_refused": (EPHEMERAL, "the DVL's physics gate's refusals counted (display and "
@@ -432,7 +425,8 @@ ADDED_SINCE = {"engine": {"_corner_run": None, "_pre_turn": None, "_detector_cha
                           "_dvl_against_rate": 0.0, "_dvl_ref_t": 0.0, "_dvl_ref_d": 0.0,
                           **dict.fromkeys(DVL_RETEST_STATE, 0.0),
                           **dict.fromkeys(GYRO_VERDICT_STATE, 0.0),
-                          "_floor_seen_m": math.inf, "_floor_seen_t": 0.0}}
+                          "_floor_seen_m": math.inf, "_floor_seen_t": 0.0,
+                          **dict.fromkeys(ATT_VERDICT_STATE, 0.0), "_att_hist": ()}}
 
 
 #: state removed since version 3's first recordings, by part: read from such a recording and
