@@ -1684,6 +1684,12 @@ class WallEstimator:
         on the tick of the verdict."""
         st = self._st
         att = self._att
+        if att is not None and math.isfinite(att.psi):
+            hist = self._att_q   # (the attitude's yaw over the last GYRO_ATT_HISTORY_S, kept
+            if not hist or hist[-1][0] != att.t:   # while the gyro is refused too: the de-skew's)
+                hist.append((float(att.t), float(att.psi)))
+                while hist[0][0] < att.t - GYRO_ATT_HISTORY_S:
+                    hist.popleft()
         if st[_GY_AGAINST_T] != 0.0:
             if st[_GY_BY_ATT] != 0.0 and att is not None and math.isfinite(att.psi):
                 self._turn_with_attitude(float(att.psi))
@@ -1695,11 +1701,6 @@ class WallEstimator:
         r = float(st[_GR])
         psi_now = self._last_psi()
         psi_att = float(att.psi)
-        hist = self._att_q   # (the attitude's yaw over the last GYRO_ATT_HISTORY_S)
-        if not hist or hist[-1][0] != att.t:
-            hist.append((float(att.t), psi_att))
-            while hist[0][0] < att.t - GYRO_ATT_HISTORY_S:
-                hist.popleft()
         if st[_AW_ON] == 0.0:   # (the window's start; the run none)
             st[_AW_ON:_AW_PSI0 + 1] = (1.0, t, psi_att, psi_now, 0.0, t, 0.0, 0.0, 0.0)
             return False
@@ -1734,6 +1735,26 @@ class WallEstimator:
         if math.isfinite(target) and math.isfinite(psi_now):
             self._shift_psi(math.remainder(target - psi_now, _TWO_PI))
         return True
+
+    def deskew_yaw_rate(self, t: float, r: float) -> float:
+        """The yaw rate, rad/s, a scanning sonar's de-skew is to integrate at tick ``t``
+        (``Scanning._scan_tick``'s odometry): the estimate's ``r`` while the gyro is taken; while
+        a verdict refuses it (the estimate's r is 0 then: psi from the fixes or the attitude)
+        or the gyro it had fell silent, the autopilot's yaw rate over its last two ATTITUDE
+        samples (:meth:`judge_gyro_by_attitude` keeps them), the last one within
+        ``gyro_timeout_s``; NaN without them (the odometry takes it as 0, as before). Without
+        it a sweep's beams were de-skewed as if the vehicle did not turn while the navigation
+        FAILSAFE swung it about the wall: bluerov2-wall in 0.1 m/s, the gyro flipped at 30 s,
+        most of the FAILSAFE's sweeps refused (a jump of 17-37 deg against the estimate)."""
+        st = self._st
+        if st[_GY_AGAINST_T] == 0.0 and (st[_HAS_GYRO] == 0.0
+                                         or t - st[_GYRO_T] <= st[_GYRO_TIMEOUT]):
+            return r
+        hist = self._att_q
+        if len(hist) < 2 or not t - hist[-1][0] <= st[_GYRO_TIMEOUT]:
+            return math.nan
+        (t0, a0), (t1, a1) = hist[-2], hist[-1]
+        return math.remainder(a1 - a0, _TWO_PI) / (t1 - t0) if t1 > t0 else math.nan
 
     def _psi_and_yaw_at_fix(self) -> tuple[float, float] | None:
         """The estimate's psi at the last applied fix's capture (its ring row: the fix's own

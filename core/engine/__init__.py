@@ -589,6 +589,7 @@ class Engine(ModeLadder, ControlLaws, Perception, LostWall, Evasion, Ident, Watc
         self.frame_id += 1
         if type(fr) is SonarFrame:   # latest_frame: the images (a detection or a sweep has none)
             self._frame = (self.frame_id, fr, fix)
+            self._judge_reach()   # (its last bin: the head's range now; core.engine.commands)
         if fix.accepted and not apply and not turned:   # read for the situation; the beams fuse
             if self.recorder is not None:
                 self.recorder.write_fix(fix, self.fix_record)

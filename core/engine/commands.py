@@ -11,7 +11,8 @@ import numpy as np
 
 import math
 
-from core.control import check_reach, check_standoff, sonar_reach
+from core.control import (SETPOINT_BOUNDS, SONAR_REACH_FRACTION, check_reach, check_standoff,
+                          sonar_reach)
 from core.limits import PING360_RANGE
 from core.validate import ParameterError
 from core.jsonable import jsonable
@@ -276,6 +277,32 @@ class Commands:
         to it when set."""
         return sonar_reach(self.sonar_range()[0])
 
+    def _judge_reach(self) -> None:
+        """x_d in force judged again against the sonar's reach (:meth:`reach_m`) once the reach
+        may have fallen at run time (``Engine._take_fix``, at each imaging frame: its last bin is
+        the head's range now, set shorter by the sonar's own application or a link file):
+        beyond it, x_d is bounded to the reach (no nearer than the minimum standoff), the
+        operator told in a warning naming the x_d asked, the one in force, the reach and whence
+        (the new x_d in the telemetry's parameters; set x_d again to change it). Before, an x_d
+        in force was judged only when set: paper-calm in 0.1 m/s with x_d 7 and the head set
+        from 8 to 5 m went LOST WALL every 8 s (the law backed off to 7 m, beyond the fan, the
+        hold-off brought it in to the reach, SERVOING backed it off again) and nothing said
+        why. Nothing while x_d is within the reach (every healthy run: unchanged)."""
+        sp = self.follower.setpoint
+        range_m, whence = self.sonar_range()
+        reach = sonar_reach(range_m)
+        if sp.x_d <= reach:
+            return
+        x_d = max(reach, self.config.min_standoff_m, SETPOINT_BOUNDS["x_d"][0])
+        if not x_d < sp.x_d:   # (held at the standoff already: said when it was bounded)
+            return
+        self.follower.setpoint = sp.with_key("x_d", x_d)
+        within = (f"; the reach is within the minimum standoff {self.config.min_standoff_m:g} "
+                  f"m: the wall may leave the fan" if x_d > reach else "")
+        self._alert("warning", f"x_d {sp.x_d:g} m bounded to {x_d:g} m: the sonar's usable "
+                               f"reach fell to {reach:g} m ({SONAR_REACH_FRACTION:g} x its range "
+                               f"{range_m:g} m, {whence}){within}; set x_d again to change it")
+
     def _steers_on_fixes(self) -> bool:
         """Whether the mode in force steers on the sonar's fixes, so that a detector change
         that loses the wall is refused (:meth:`_detector_blinds`): every mode whose control
@@ -294,14 +321,17 @@ class Commands:
         """The operator's settings about to be in force judged against the evidence, before
         anything is applied (``set``, ``revert``): x_d beyond the minimum standoff, and within
         the sonar's reach when it changes; z_d above the floor when it changes (a value in
-        force is not judged again by a change of another key: ``changed``, the keys set); the
+        force is not judged again by a change of another key, ``changed``, the keys set, but
+        for the detector's ``max_range_m``, which changes the reach itself); the
         detector's ``det`` (None: unchanged; ``det_changes`` its keys changed) with its
         minimum range inside the standoff and keeping the wall's fix
         (:meth:`_detector_blinds`). Raises ValueError (ParameterError) naming the first."""
         check_standoff(sp.x_d, self.config.min_standoff_m)
         if "z_d" in changed:   # (the floor: as x_d's reach)
             check_floor(sp.z_d, *self.water_depth())
-        if "x_d" in changed:
+        if "x_d" in changed or (det is not None
+                                and det.max_range_m != self.detector.config.max_range_m):
+            # (x_d in force judged again by a change of the reach: the detector's max_range_m)
             check_reach(sp.x_d, *self.sonar_range(det if det is not None else self.detector.config))
         if det is not None and det.min_range_m > self.config.min_standoff_m:
             raise ParameterError(f"min_range_m: {det.min_range_m:g} m is beyond the minimum "
