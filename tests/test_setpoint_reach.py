@@ -179,3 +179,76 @@ def test_wall_ends_hold_off_a_wall_across_and_the_evasions_clear_distance_within
     assert _clear_distance(eng) == pytest.approx(6.7)       # was 7.2: the band 6.7-7.2 within the reach
     *_, eng = _engine()
     assert _clear_distance(eng) == 2.5                      # x_d 2.5: as before
+
+
+# -- the reach falling at run time: an x_d in force judged again (Engine._judge_reach)
+#: paper-calm in 0.1 m/s into the wall at image fidelity (the frames' last bin is the
+#: subject), x_d 7 within the 8 m head's 7.2 m reach; the head set to 5 m at 20 s (its frames
+#: from then end at 5 m, as a head set shorter by the sonar's own application sends them)
+SHRINK = parse_scenario(CALM_CURRENT_TEXT.replace("x_d = 2.5", "x_d = 7.0"), "shrink", "test")
+SHRINK_S, SHRINK_TO_M, SHRINK_END_S = 20.0, 5.0, 45.0
+
+
+def _shrink_flight(quiet: bool):
+    from core.messages import SonarFrame
+    from core.sample_rows import rows_of_samples
+    from sim.truth import followed_wall, true_wall_state_and_sonar
+    import numpy as np
+    sim, link, cfg = build(SHRINK, 1, "image")
+    polled = Polled(link)
+    eng = Engine(polled, cfg)
+    assert eng.command({"op": "arm"})["ok"]
+    ticks, changes, closest, rows, bounded = [], [], math.inf, np.zeros((16, 8)), None
+    for _ in range(int(round(SHRINK_END_S / cfg.period_s))):
+        link.advance(cfg.period_s)
+        samples = [dataclasses.replace(s, image=s.image[:int((SHRINK_TO_M - s.range_start) / s.bin_m)])
+                   if type(s) is SonarFrame and s.t >= SHRINK_S else s for s in link.poll()]
+        got = rows_of_samples(samples, rows) if quiet else None
+        if got is None:
+            polled.__dict__["pending"] = samples
+            eng.tick()
+        else:
+            rows = got[0]
+            eng.quiet_tick(rows, got[1])
+        if bounded is None and eng.follower.setpoint.x_d != 7.0:
+            bounded = eng.t
+        if not changes or changes[-1][1] != eng.mode:
+            changes.append((eng.t, eng.mode, eng.mode_reason))
+        *_, p = true_wall_state_and_sonar(sim.eta, sim.nu, followed_wall(sim.world, sim.eta))
+        closest = min(closest, sim.world.clearance(np.asarray(p)))
+        ticks.append((eng.mode, tuple(float(v) for v in eng.tau), eng.fixes_accepted))
+    return eng, sim, closest, ticks, changes, bounded
+
+
+@pytest.fixture(scope="module")
+def shrink_flights():
+    return {quiet: _shrink_flight(quiet) for quiet in (False, True)}
+
+
+@pytest.mark.parametrize("quiet", [False, True])
+def test_x_d_in_force_is_bounded_when_the_heads_range_falls_in_a_current(shrink_flights, quiet):
+    """Before, x_d 7 stayed in force with the head at 5 m: the law backed off beyond the fan,
+    LOST WALL's hold-off (bounded to the reach) brought the vehicle in, SERVOING backed it off
+    again: LOST WALL every ~8 s to the end, 17 fixes in the 40 s after, nothing said why. Now
+    the first frame ending at 5 m bounds x_d to the 4.5 m reach and says so; the one LOST WALL
+    is the approach from 7 m into the fan; SERVOING from then on, on the fixes."""
+    eng, sim, closest, ticks, changes, bounded = shrink_flights[quiet]
+    assert SHRINK_S <= bounded < SHRINK_S + 0.6 and eng.follower.setpoint.x_d == 4.5
+    said = [a for a in eng.alerts if a["text"].startswith("x_d 7 m bounded")]
+    assert len(said) == 1 and said[0]["text"] == (
+        "x_d 7 m bounded to 4.5 m: the sonar's usable reach fell to 4.5 m (0.9 x its range 5 m, "
+        "its latest frame's last bin); set x_d again to change it"), said
+    after = [(t, m) for t, m, _ in changes if t > SHRINK_S]
+    assert [m for _, m in after] == ["LOST WALL", SERVOING] and after[1][0] < SHRINK_S + 6.0, changes
+    assert not sim.contacts and closest > 3.5
+    n = round(SHRINK_S / eng.config.period_s) + round(10.0 / eng.config.period_s)
+    assert ticks[-1][2] - ticks[n][2] >= 25          # the fixes of the last 15 s (2 Hz)
+    assert abs(eng.estimate.x - 4.5) < 0.2, eng.estimate.x
+    # x_d set beyond the reach again is refused, named; within it taken
+    ack = eng.command(_set("x_d", 5.0))
+    assert not ack["ok"] and "usable reach 4.5 m (0.9 x its range 5 m, its latest frame's" in ack["error"]
+    assert eng.command(_set("x_d", 4.0))["ok"]
+
+
+def test_the_bounded_x_d_is_the_same_through_the_compiled_stretch(shrink_flights):
+    assert shrink_flights[False][3] == shrink_flights[True][3]

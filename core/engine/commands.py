@@ -283,7 +283,10 @@ class Commands:
         the head's range now, set shorter by the sonar's own application or a link file):
         beyond it, x_d is bounded to the reach (no nearer than the minimum standoff), the
         operator told in a warning naming the x_d asked, the one in force, the reach and whence
-        (the new x_d in the telemetry's parameters; set x_d again to change it). Before, an x_d
+        (the new x_d in the telemetry's parameters; set x_d again to change it). The frames
+        are the one way the reach falls at run time (the configured range and the detector's
+        ``max_range_m`` are not set at run time; a ``set`` of x_d is judged when made,
+        :meth:`_check_settings`). Before, an x_d
         in force was judged only when set: paper-calm in 0.1 m/s with x_d 7 and the head set
         from 8 to 5 m went LOST WALL every 8 s (the law backed off to 7 m, beyond the fan, the
         hold-off brought it in to the reach, SERVOING backed it off again) and nothing said
@@ -321,17 +324,14 @@ class Commands:
         """The operator's settings about to be in force judged against the evidence, before
         anything is applied (``set``, ``revert``): x_d beyond the minimum standoff, and within
         the sonar's reach when it changes; z_d above the floor when it changes (a value in
-        force is not judged again by a change of another key, ``changed``, the keys set, but
-        for the detector's ``max_range_m``, which changes the reach itself); the
+        force is not judged again by a change of another key: ``changed``, the keys set); the
         detector's ``det`` (None: unchanged; ``det_changes`` its keys changed) with its
         minimum range inside the standoff and keeping the wall's fix
         (:meth:`_detector_blinds`). Raises ValueError (ParameterError) naming the first."""
         check_standoff(sp.x_d, self.config.min_standoff_m)
         if "z_d" in changed:   # (the floor: as x_d's reach)
             check_floor(sp.z_d, *self.water_depth())
-        if "x_d" in changed or (det is not None
-                                and det.max_range_m != self.detector.config.max_range_m):
-            # (x_d in force judged again by a change of the reach: the detector's max_range_m)
+        if "x_d" in changed:
             check_reach(sp.x_d, *self.sonar_range(det if det is not None else self.detector.config))
         if det is not None and det.min_range_m > self.config.min_standoff_m:
             raise ParameterError(f"min_range_m: {det.min_range_m:g} m is beyond the minimum "
