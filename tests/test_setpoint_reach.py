@@ -189,27 +189,36 @@ SHRINK = parse_scenario(CALM_CURRENT_TEXT.replace("x_d = 2.5", "x_d = 7.0"), "sh
 SHRINK_S, SHRINK_TO_M, SHRINK_END_S = 20.0, 5.0, 45.0
 
 
+class _Shortened:
+    """The link, its imaging frames from ``SHRINK_S`` on ending at ``SHRINK_TO_M``."""
+
+    def __init__(self, link) -> None:
+        self.__dict__["_l"] = link
+
+    def __getattr__(self, name):
+        return getattr(self._l, name)
+
+    def poll(self):
+        from core.messages import SonarFrame
+        return [dataclasses.replace(s, image=s.image[:int((SHRINK_TO_M - s.range_start) / s.bin_m)])
+                if type(s) is SonarFrame and s.t >= SHRINK_S else s for s in self._l.poll()]
+
+
 def _shrink_flight(quiet: bool):
-    from core.messages import SonarFrame
-    from core.sample_rows import rows_of_samples
-    from sim.truth import followed_wall, true_wall_state_and_sonar
     import numpy as np
+    from flights import quiet_step
+    from sim.truth import followed_wall, true_wall_state_and_sonar
     sim, link, cfg = build(SHRINK, 1, "image")
-    polled = Polled(link)
+    polled = Polled(_Shortened(link))
     eng = Engine(polled, cfg)
     assert eng.command({"op": "arm"})["ok"]
     ticks, changes, closest, rows, bounded = [], [], math.inf, np.zeros((16, 8)), None
     for _ in range(int(round(SHRINK_END_S / cfg.period_s))):
         link.advance(cfg.period_s)
-        samples = [dataclasses.replace(s, image=s.image[:int((SHRINK_TO_M - s.range_start) / s.bin_m)])
-                   if type(s) is SonarFrame and s.t >= SHRINK_S else s for s in link.poll()]
-        got = rows_of_samples(samples, rows) if quiet else None
-        if got is None:
-            polled.__dict__["pending"] = samples
-            eng.tick()
+        if quiet:
+            rows, _ = quiet_step(eng, polled, rows)
         else:
-            rows = got[0]
-            eng.quiet_tick(rows, got[1])
+            eng.tick()
         if bounded is None and eng.follower.setpoint.x_d != 7.0:
             bounded = eng.t
         if not changes or changes[-1][1] != eng.mode:
