@@ -177,4 +177,5 @@ def test_an_engine_restored_after_the_attitude_verdict_names_it(recorded_mid_ver
     restore(fresh, state)
     assert words.startswith("the autopilot's yaw contradicts the gyro")
     assert fresh.fusion.gyro_verdict_words() == words
+    assert fresh._stale_because("gyro") == f", its samples refused: {words}"   # (the FAILSAFE's)
     assert fresh.fusion._gyro_verdict_by_att == 1.0 and fresh.fusion._att_psi != 0.0
