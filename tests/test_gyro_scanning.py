@@ -41,7 +41,7 @@ def fly(fault: str | None, fit: str):
     for _ in range(int(round(SECONDS / cfg.period_s))):
         link.advance(cfg.period_s)
         eng.tick()
-        records.append((eng.t, eng.mode, eng.mode_reason))
+        records.append((eng.t, eng.mode, eng.mode_reason, eng.fixes_accepted))
         *_, p = true_wall_state_and_sonar(sim.eta, sim.nu, followed_wall(sim.world, sim.eta))
         closest = min(closest, sim.world.clearance(np.asarray(p)))
     return records, closest, eng, sim
@@ -60,9 +60,122 @@ def test_a_faulty_gyro_with_a_scanning_sonar_is_refused_by_the_attitude_in_a_cur
     assert not sim.contacts and closest > 0.8, (len(sim.contacts), closest)
     assert "keeping clear of the wall on the sonar" in eng.mode_reason or any(
         "keeping clear of the wall on the sonar" in r[2] for r in fs), eng.mode_reason
+    # the FAILSAFE's sweeps de-skewed on the autopilot's yaw rate (the estimate's is 0 once the
+    # gyro is refused: WallEstimator.deskew_yaw_rate): seconds without an accepted sweep beyond
+    # its 1.6 s sweep period, from the fault on, were 6.8-11.3 s (17-37 deg jumps refused), now
+    # 2.4-4.8; from 8 s after the verdict every sweep is taken (the longest gap was 2.5-3.2 s)
+    lost, late = _sweeps_lost(records, fu.gyro_contradicted_t)
+    assert lost < 6.0 and late is not None and late <= 2.0, (lost, late)
+
+
+def _sweeps_lost(records, verdict_t: float, period_s: float = 1.6):
+    """The seconds from the fault to the flight's end not within ``period_s`` (the FAILSAFE's
+    sweep) of an accepted fix, and the longest gap between accepted fixes from 8 s after the
+    verdict (None: fewer than two)."""
+    taken = [t for (t, *_, n), (_, *_, n0) in zip(records[1:], records) if n != n0 and t >= FAULT_S]
+    gaps = np.diff([FAULT_S] + taken + [records[-1][0]])
+    late = [b - a for a, b in zip(taken, taken[1:]) if a >= verdict_t + 8.0]
+    return float(sum(g - period_s for g in gaps if g > period_s)), (max(late) if late else None)
+
+
+def test_the_deskew_turns_with_the_autopilots_yaw_once_the_gyro_is_refused():
+    """``WallEstimator.deskew_yaw_rate``: the estimate's r while the gyro is taken; refused (or
+    fallen silent), the autopilot's yaw rate over its last two ATTITUDE samples, fresh within
+    the gyro's timeout; NaN without (the odometry takes 0, as before)."""
+    from core.fusion import WallEstimator, _GY_AGAINST_T
+    from core.messages import AttitudeSample, GyroSample
+    fu = WallEstimator()
+    fu.on_gyro(GyroSample(t=0.0, r=0.1))
+    for k, psi in enumerate((0.50, 0.52, 0.55)):
+        fu.on_attitude(AttitudeSample(t=0.05 * k, phi=0.0, theta=0.0, psi=psi))
+        fu.judge_gyro_by_attitude(0.05 * k)
+    assert fu.deskew_yaw_rate(0.1, 0.1) == 0.1                    # the gyro taken: its rate
+    fu._st[_GY_AGAINST_T] = 0.1                                    # (a verdict refused it)
+    assert fu.deskew_yaw_rate(0.1, 0.0) == pytest.approx(0.03 / 0.05)
+    for t, psi in ((0.15, math.pi - 0.01), (0.20, -math.pi + 0.01)):
+        fu.on_attitude(AttitudeSample(t=t, phi=0.0, theta=0.0, psi=psi))
+        fu.judge_gyro_by_attitude(t)   # (kept while the gyro is refused too)
+    assert fu.deskew_yaw_rate(0.2, 0.0) == pytest.approx(0.02 / 0.05)   # across +-pi: wrapped
+    assert math.isnan(fu.deskew_yaw_rate(0.8, 0.0))               # the attitude stale
+    fu._st[_GY_AGAINST_T] = 0.0
+    assert math.isnan(fu.deskew_yaw_rate(0.8, 0.0))               # the gyro silent 0.8 s
 
 
 def test_a_healthy_gyro_with_a_scanning_sonar_is_never_judged():
     records, closest, eng, sim = fly(None, "deskew")
     assert eng.fusion.gyro_contradicted_t is None and eng.fusion.gyro_refused == 0
     assert {r[1] for r in records[100:]} == {"SERVOING"} and closest > 1.2
+
+
+# ---------------------------------------------------------------------------- the verdict as state
+#: the recorded flight's fault and end, s (the verdict ~1 s after the fault: two 0.5 s windows)
+REC_FAULT_S, REC_TO_S = 12.0, 16.0
+
+
+@pytest.fixture(scope="module")
+def recorded_mid_verdict(tmp_path_factory):
+    """bluerov2-wall in 0.1 m/s, its gyro flipped from 12 s, recorded with the core's record
+    command from inside the attitude's verdict (its first window beyond the bound closed, the
+    gyro not yet refused) to 16 s; a snapshot taken once the verdict refused the gyro."""
+    from core.fusion import _AW_ON, _AW_RUN
+    from core.server import CoreService
+    from core.engine.state import snapshot
+    tmp = tmp_path_factory.mktemp("gyroscan")
+    text = BUILTINS["bluerov2-wall"] + "\n[current]\nspeed_mps = 0.1\ndirection_deg = 0.0\n"
+    sc = parse_scenario(text, "bluerov2-wall-gyro-rec", "test")
+    sim, link, cfg = build(sc, 1, "image")
+    eng = Engine(_Faulty(link, REC_FAULT_S, FAULTS["flipped"]), cfg)
+    svc = CoreService(eng, None, tmp / "defaults.toml", record_dir=tmp,
+                      source={"scenario": sc.name, "seed": 1})
+    assert eng.command({"op": "arm"})["ok"]
+    st, begun, after = eng.fusion._st, None, None
+    while eng.t < REC_TO_S - 1e-9:
+        link.advance(cfg.period_s)
+        eng.tick()
+        if begun is None and st[_AW_ON] != 0.0 and st[_AW_RUN] != 0.0:
+            assert eng.fusion.gyro_contradicted_t is None
+            begun = (eng.t, float(st[_AW_RUN]))
+            assert svc.handle({"op": "record", "path": "mid.mcap"})["ok"]
+        if after is None and eng.fusion.gyro_contradicted_t is not None:
+            after = snapshot(eng), eng.fusion.gyro_verdict_words(), eng.t
+    assert begun is not None and REC_FAULT_S < begun[0] < REC_FAULT_S + 2.0, begun
+    assert after is not None and after[2] > begun[0]
+    assert svc.recording.status()["records_dropped"] == 0
+    svc.close_recording()
+    return tmp / "mid.mcap", begun, after, eng, cfg
+
+
+def test_a_recording_begun_inside_the_attitude_verdict_replays_exactly(recorded_mid_verdict):
+    """The verdict's window, its run, whose word refused the gyro, the attitude's yaw psi turns
+    with and the attitude's yaw kept are state (core.fusion ``_AW_*`` ... ``_ATT_PSI``,
+    ``_att_hist``): a recording begun with a window's run of one under way replays every tick
+    (the verdict on the same tick, the FAILSAFE after it); without them (a recording of the
+    time before: core.engine.state.ADDED_SINCE) it is not exact."""
+    from dataclasses import replace
+    from core.fusion import ATT_VERDICT_STATE
+    from tools.replay import format_report, load_inputs, replay
+    path, begun, after, eng, cfg = recorded_mid_verdict
+    inp = load_inputs(path)
+    rep = replay(inp)
+    assert rep["state_restored"] and rep["exact"], format_report(rep)
+    modes = [r["mode"] for r in rep["series"]["recorded"]]
+    assert modes[0] == "SERVOING" and FAILSAFE in modes
+    parts = dict(inp.state["parts"])
+    parts["fusion"] = {k: v for k, v in parts["fusion"].items()
+                       if k not in ATT_VERDICT_STATE + ("_att_hist",)}
+    old = replay(replace(inp, state={**inp.state, "parts": parts}))
+    assert old["state_restored"] and not old["exact"]
+
+
+def test_an_engine_restored_after_the_attitude_verdict_names_it(recorded_mid_verdict):
+    """Restored after the verdict, the engine's words on the gyro (the FAILSAFE's reason) are
+    the autopilot's yaw's, as the recorded engine's, and psi goes on turning with it."""
+    from core.engine.state import restore
+    from tools.replay import ReplayLink
+    path, begun, (state, words, t), eng, cfg = recorded_mid_verdict
+    fresh = Engine(ReplayLink(state.t, armed=True), cfg)
+    restore(fresh, state)
+    assert words.startswith("the autopilot's yaw contradicts the gyro")
+    assert fresh.fusion.gyro_verdict_words() == words
+    assert fresh._stale_because("gyro") == f", its samples refused: {words}"   # (the FAILSAFE's)
+    assert fresh.fusion._gyro_verdict_by_att == 1.0 and fresh.fusion._att_psi != 0.0
