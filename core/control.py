@@ -258,6 +258,30 @@ def depth_limit(water_m: float) -> float:
 depth_limit_py = depth_limit.py_func
 
 
+#: the floor the DVL showed is known this long after its last showing, s (safety review 20,
+#: finding 3: a floor seen once was kept for good, however far the vehicle went since): past
+#: it, with no floor stated, a z_d deeper than the present depth is refused
+#: (:func:`check_floor_age`; the DVL's bottom lock lost, or its altitudes disagreeing)
+FLOOR_FRESH_S = 5.0
+
+
+def check_floor_age(z_d: float, depth_m: float, seen: tuple[float, float] | None,
+                    t: float) -> float:
+    """``z_d`` unless the floor the DVL showed (``seen``: its depth, m, and time, s; None:
+    never) is older than :data:`FLOOR_FRESH_S` at ``t`` (s) and ``z_d`` is deeper than the
+    present depth ``depth_m`` (m; NaN: none taken): then a ParameterError naming the
+    floor's age (no floor is known now, so no deeper setpoint is). A stated floor
+    (``floor_depth_m``) is the caller's: it bounds z_d as :func:`check_floor` does, whatever
+    the DVL. Returns z_d, m."""
+    if seen is None or not t - seen[1] > FLOOR_FRESH_S or z_d <= depth_m:
+        return z_d
+    now = f"the present depth {depth_m:.2f} m" if math.isfinite(depth_m) else "no depth taken"
+    raise ParameterError(f"z_d: {z_d:g} m is deeper than {now}, and the floor is not known now: "
+                         f"the DVL last showed it {t - seen[1]:.1f} s ago ({seen[0]:.2f} m deep "
+                         f"at {seen[1]:.2f} s; over {FLOOR_FRESH_S:g} s: its bottom lock lost or "
+                         f"its altitudes disagreeing), and no floor_depth_m is stated")
+
+
 def check_floor(z_d: float, water_m: float, source: str = "") -> float:
     """``z_d`` if it is at least :data:`FLOOR_MARGIN_M` above the floor of water ``water_m``
     deep (m; ``inf``: not known), else a ParameterError naming z_d, the floor and where it is

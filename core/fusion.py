@@ -372,7 +372,12 @@ _GY_END = 85
 #: yet) and that sample's time (s), and the floor stated by the configuration (a link
 #: file's or scenario's, m; ``inf`` none: ``EngineConfig.floor_depth_m``)
 _FLOOR_SEEN, _FLOOR_SEEN_T, _FLOOR_STATED = range(85, 88)
-_N_STATE = 88
+#: ... the run of altitudes agreeing now (:func:`note_floor`; safety review 20, finding 3):
+#: its shallowest floor (m), its samples and its first sample's time (s); and the DVL's
+#: rated bottom-tracking altitude (m: a report beyond it shows no floor; the configuration's,
+#: ``EngineConfig.dvl_max_altitude_m``)
+_FLOOR_RUN_M, _FLOOR_RUN_N, _FLOOR_RUN_T, _FLOOR_ALT_MAX = range(88, 92)
+_N_STATE = 92
 #: the history's ring, a row a tick: its time, inputs (v1, r, phi, theta) and state (x, psi
 #: unwrapped, xdot), oldest at ``_HEAD``, ``_N`` rows
 _RT, _RV1X, _RV1Y, _RV1Z, _RR, _RPHI, _RTHETA, _RXX, _RPSI, _RXDOT = range(10)
@@ -959,21 +964,48 @@ def depth_gate(st, t: float, z: float, gate_m: float, rate_max_mps: float) -> in
     return DEPTH_OUTSIDE
 
 
-#: the most altitude over the floor a DVL's report is taken as evidence of, m (the deepest
-#: rated bottom tracking, an A125's 125 m, with room: beyond it the report is no floor)
+#: the most altitude over the floor a DVL's report is taken as evidence of, m, when the DVL's
+#: own rated range is not known (the deepest rated bottom tracking, an RDI's 1000 m at 38 kHz:
+#: ``core.limits.DVL_BOTTOM_RANGE``); a known DVL's is ``EngineConfig.dvl_max_altitude_m``
+#: (``core.limits.dvl_rated_altitude_m``: an A50's 50 m)
 FLOOR_ALTITUDE_MAX_M = 1000.0
+#: the floor is taken only from this many altitudes in a row that agree (safety review 20,
+#: finding 3: one false altitude, a second echo or a fish school, set the floor for good)...
+FLOOR_AGREE_N = 3
+#: ... within this of the run's shallowest, m (the altitude's noise is about 1 cm, the
+#: depth's a few; a false bottom is metres off) ...
+FLOOR_AGREE_M = 0.5
+#: ... within this time of the run's first, s (a 2-15 Hz DVL gives 3 in 0.2-1.5 s)
+FLOOR_AGREE_S = 3.0
 
 
 @njit(cache=True)
 def note_floor(st, t: float, altitude: float) -> None:
     """The floor a DVL sample taken (:func:`intake_dvl` True: its bottom lock valid) shows:
     the depth of CO last taken (``_DZ``, the depth gate's) plus its ``altitude`` (m) at ``t``
-    (s) into ``_FLOOR_SEEN`` (:func:`water_depth`); an altitude that is not a number in
-    (0, :data:`FLOOR_ALTITUDE_MAX_M`] m, or no depth yet, shows none (nothing written). The
-    one rule of both intakes (``WallEstimator.on_dvl`` and the engine's compiled quiet tick,
-    core.engine.stretch), after the sample's :func:`intake_dvl`."""
-    if st[_HAS_DEPTH] != 0.0 and 0.0 < altitude <= FLOOR_ALTITUDE_MAX_M:
-        st[_FLOOR_SEEN], st[_FLOOR_SEEN_T] = st[_DZ] + altitude, t
+    (s). An altitude that is not a number in (0, the DVL's rated altitude ``_FLOOR_ALT_MAX``]
+    m, or no depth yet, shows none (nothing written). The floor is taken into
+    ``_FLOOR_SEEN`` (:func:`water_depth`) only from :data:`FLOOR_AGREE_N` samples in a row
+    within :data:`FLOOR_AGREE_S` s that agree within :data:`FLOOR_AGREE_M` m: their
+    shallowest (a lone false altitude neither deepens the floor nor raises it; one that
+    disagrees begins a new run); the run then begins again. The one rule of both intakes
+    (``WallEstimator.on_dvl`` and the engine's compiled quiet tick, core.engine.stretch),
+    after the sample's :func:`intake_dvl`."""
+    if not (st[_HAS_DEPTH] != 0.0 and 0.0 < altitude <= st[_FLOOR_ALT_MAX]):
+        return
+    floor = st[_DZ] + altitude
+    n = st[_FLOOR_RUN_N]
+    if (n > 0.0 and t - st[_FLOOR_RUN_T] <= FLOOR_AGREE_S
+            and abs(floor - st[_FLOOR_RUN_M]) <= FLOOR_AGREE_M):
+        n += 1.0
+        if floor < st[_FLOOR_RUN_M]:
+            st[_FLOOR_RUN_M] = floor
+    else:
+        n, st[_FLOOR_RUN_M], st[_FLOOR_RUN_T] = 1.0, floor, t
+    if n >= FLOOR_AGREE_N:
+        st[_FLOOR_SEEN], st[_FLOOR_SEEN_T] = st[_FLOOR_RUN_M], t
+        n = 0.0
+    st[_FLOOR_RUN_N] = n
 
 
 @njit(cache=True)
@@ -1045,6 +1077,9 @@ GYRO_VERDICT_STATE = ("_gyro_against_run", "_gyro_against_t", "_gyro_against_rat
 #: ... and of the floor the DVL last showed (:func:`note_floor`; a recording made before it
 #: restores none: ``inf``, never seen)
 FLOOR_STATE = ("_floor_seen_m", "_floor_seen_t")
+#: ... and the run of altitudes agreeing (:func:`note_floor`; a recording made before it
+#: restores none: 0 samples)
+FLOOR_RUN_STATE = ("_floor_run_m", "_floor_run_n", "_floor_run_t")
 
 
 class WallEstimator:
@@ -1102,6 +1137,7 @@ class WallEstimator:
         self._st[_POWER] = VARIANCE_POWER
         self._st[_DVL_VMAX_U:_DVL_DV_NOISE + 1] = math.inf   # (no physics gate: set_vehicle_bounds)
         self._st[_FLOOR_SEEN], self._st[_FLOOR_STATED] = math.inf, math.inf   # (no floor known)
+        self._st[_FLOOR_ALT_MAX] = FLOOR_ALTITUDE_MAX_M   # (the DVL's rated range unknown)
         self.dvl_refused = 0
         self.last_dvl_refusal = ""
         #: why the re-test took the DVL again (:meth:`_retest_dvl`), "" none: the engine's
@@ -1157,7 +1193,7 @@ class WallEstimator:
               "_fix_var", "_dvl", "_dvl_lost_t", "_gyro", "_att", "_depth", "_ticks", "_fix_t",
               "fixes_applied", "fixes_refused", "last_refusal", "_dvl_against_run",
               "_dvl_against_t", "_dvl_against_rate", "_dvl_ref_t",
-              "_dvl_ref_d") + DVL_RETEST_STATE + GYRO_VERDICT_STATE + FLOOR_STATE
+              "_dvl_ref_d") + DVL_RETEST_STATE + GYRO_VERDICT_STATE + FLOOR_STATE + FLOOR_RUN_STATE
 
     def state(self) -> dict:
         """The estimator's state: the latest samples, the tick history since the last fix's
@@ -1203,6 +1239,12 @@ class WallEstimator:
     _floor_seen_m = _Figure(_FLOOR_SEEN)
     _floor_seen_t = _Figure(_FLOOR_SEEN_T)
     floor_stated_m = _Figure(_FLOOR_STATED)
+    # the run of altitudes agreeing (note_floor), and the DVL's rated altitude (the
+    # configuration's, set by the engine: EngineConfig.dvl_max_altitude_m)
+    _floor_run_m = _Figure(_FLOOR_RUN_M)
+    _floor_run_n = _Figure(_FLOOR_RUN_N)
+    _floor_run_t = _Figure(_FLOOR_RUN_T)
+    dvl_max_altitude_m = _Figure(_FLOOR_ALT_MAX)
 
     @property
     def water_depth(self) -> float:
@@ -1215,6 +1257,12 @@ class WallEstimator:
         None: no altitude taken yet."""
         st = self._st
         return None if st[_FLOOR_SEEN] == math.inf else (float(st[_FLOOR_SEEN]), float(st[_FLOOR_SEEN_T]))
+
+    @property
+    def depth_taken(self) -> float:
+        """The depth of CO last taken (the depth gate's), m; NaN: none yet."""
+        st = self._st
+        return float(st[_DZ]) if st[_HAS_DEPTH] != 0.0 else math.nan
 
     def _get_lever_arm(self) -> tuple[float, float, float]:
         """Sonar position from CO in the body frame, m (x and y in :attr:`_st`)."""

@@ -379,6 +379,18 @@ WATERLINKED_ALTITUDE = {
     "a50": Limit("altitude", 0.05, 50.0, "m", "the DVL A50 tracks the bottom from 5 cm to 50 m"),
     "a125": Limit("altitude", 0.05, 125.0, "m", "the DVL A125 tracks the bottom from 5 cm to 125 m"),
 }
+
+
+def dvl_rated_altitude_m(kind: str, model: str = "a50") -> float:
+    """The highest altitude over the floor the DVL ``kind`` ("waterlinked", its ``model``
+    "a50" or "a125"; "rdi") tracks the bottom from, m: the one home of a DVL's rated range
+    (``EngineConfig.dvl_max_altitude_m``; an altitude beyond it is no floor,
+    core.fusion.note_floor). An RDI's is its family's widest (:data:`DVL_BOTTOM_RANGE`)."""
+    if kind == "waterlinked":
+        return WATERLINKED_ALTITUDE[model].hi
+    return DVL_BOTTOM_RANGE.hi
+
+
 #: time_of_transmission - time_of_validity, s: a report leaves the DVL within a ping cycle of
 #: its ping (2-15 Hz, so 0.5 s at most; 0.189 s in Water Linked's example), with a margin.
 WATERLINKED_LATENCY = Limit("time_of_transmission - time_of_validity", 0.0, 1.0, "s",

@@ -110,6 +110,9 @@ def hardware_parts(link_file: str) -> CoreParts:
     dvl = link.linkfile.dvl
     if dvl is not None and dvl.floor_depth_m is not None:
         reach["floor_depth_m"] = dvl.floor_depth_m
+    if dvl is not None:   # (its rated range: an altitude beyond it is no floor, core.fusion.note_floor)
+        from core.limits import dvl_rated_altitude_m
+        reach["dvl_max_altitude_m"] = dvl_rated_altitude_m(dvl.kind, dvl.model)
     return CoreParts(link, EngineConfig(**({"ident": ident} if ident is not None else {}),
                                         **({"mount": mount} if mount is not None else {}), **reach),
                      f"link {link_file}")

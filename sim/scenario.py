@@ -993,6 +993,8 @@ def build(sc: Scenario, seed: int | None = None, fidelity: str = "image"):
     cfg = EngineConfig(setpoint=sc.setpoint, gains=sc.gains, model=nominal,
                        detector=DetectorConfig(min_range_m=0.8), **sc.modes, **reach,
                        floor_depth_m=float(sc.world["depth_m"]),
+                       # (the simulated DVL's rated range: an altitude beyond it is no floor)
+                       dvl_max_altitude_m=float(simulator.sensors.config.dvl_max_altitude),
                        **({"ident": sc.ident} if sc.ident is not None else {}),
                        **({"mount": sc.mount} if sc.mount is not None else {}),
                        **({"scan": sc.scan} if sc.scan is not None else {}))

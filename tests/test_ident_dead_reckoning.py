@@ -27,6 +27,9 @@ from test_nav_gates import CALM_CURRENT, fly
 
 CALM = parse_scenario(BUILTINS["paper-calm"], "calm", "test")
 T_BLANK, T_IDENT, DURATION = 30.0, 36.0, 75.0   # (the estimate invalid from ~35 s: max_fix_age_s)
+#: IDENT's plan: the default's but its heave block (whose doublets the 4 m floor refuses,
+#: tests/test_ident_floor.py; the wall stops these in the surge block)
+IDENT = {"op": "ident", "plan": {"axes": ["surge", "sway", "yaw"]}}
 
 
 def _fly(task: tuple) -> dict:
@@ -39,7 +42,7 @@ def _fly(task: tuple) -> dict:
         if not acks and eng.t >= T_IDENT:
             est = eng.estimate   # the start check reads the dead-reckoned estimate
             assert est.dead_reckoning and not est.valid, est
-            acks.append((eng.mode, eng.command({"op": "ident"})))
+            acks.append((eng.mode, eng.command(IDENT)))
         if not modes or modes[-1][1] != eng.mode:
             modes.append((round(eng.t, 2), str(eng.mode), eng.mode_reason))
         return samples
@@ -92,9 +95,9 @@ def test_ident_refused_when_no_fix_nor_dead_reckoning_places_the_wall():
             est = eng.estimate
             assert eng.mode == "LOST WALL" and est.dead_reckoning and not est.valid
             eng.estimate = dataclasses.replace(est, valid=False, dead_reckoning=False, status="dvl stale")
-            said.append(eng.command({"op": "ident"}))
+            said.append(eng.command(IDENT))
             eng.estimate = est
-            said.append(eng.command({"op": "ident"}))
+            said.append(eng.command(IDENT))
         return samples
 
     fly(T_IDENT + 0.1, change, sc=CALM_CURRENT)

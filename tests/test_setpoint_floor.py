@@ -177,13 +177,15 @@ def test_the_simulators_floor_is_solid_and_its_contact_a_collision():
 def test_an_altitude_no_dvl_gives_shows_no_floor_and_a_valid_one_after_it_does(altitude):
     """The DVL's altitude bounded before the floor is taken from it (``core.fusion.note_floor``:
     (0, FLOOR_ALTITUDE_MAX_M] m): 0, negative, 1e300, infinite or NaN leave no floor known (so
-    z_d is not refused on it); a valid 3 m at 1 m deep then shows 4 m of water."""
+    z_d is not refused on it); a valid 3 m at 1 m deep then shows 4 m of water (three of them:
+    the floor is taken from altitudes that agree, tests/test_floor_evidence.py)."""
     from core.fusion import FLOOR_ALTITUDE_MAX_M, WallEstimator
     from core.messages import DepthSample, DvlSample
     est = WallEstimator()
     est.on_depth(DepthSample(t=0.0, z=1.0))
     est.on_dvl(DvlSample(t=0.1, u=0.1, v=0.0, w=0.0, valid=True, altitude=altitude))
     assert est.water_depth == math.inf and est.floor_seen is None
-    est.on_dvl(DvlSample(t=0.2, u=0.1, v=0.0, w=0.0, valid=True, altitude=3.0))
-    assert est.water_depth == pytest.approx(4.0) and est.floor_seen == (pytest.approx(4.0), 0.2)
+    for t in (0.2, 0.3, 0.4):
+        est.on_dvl(DvlSample(t=t, u=0.1, v=0.0, w=0.0, valid=True, altitude=3.0))
+    assert est.water_depth == pytest.approx(4.0) and est.floor_seen == (pytest.approx(4.0), 0.4)
     assert 3.0 <= FLOOR_ALTITUDE_MAX_M

@@ -130,6 +130,7 @@ class Engine(ModeLadder, ControlLaws, Perception, LostWall, Evasion, Ident, Watc
         self.fusion.set_vehicle_bounds(*vehicle_velocity_bounds(self.model))
         # the floor the configuration states (a link file's, a scenario's): z_d held above it
         self.fusion.floor_stated_m = math.inf if cfg.floor_depth_m is None else cfg.floor_depth_m
+        self.fusion.dvl_max_altitude_m = cfg.dvl_max_altitude_m   # (an altitude beyond: no floor)
         #: the depth the law is held at by the floor (the water's depth less FLOOR_MARGIN_M,
         #: m), None while the operator's z_d is not deeper (:meth:`_hold_depth`'s alert)
         self._floor_hold: float | None = None

@@ -18,7 +18,8 @@ from core.jsonable import jsonable
 from core.modes import ARM_FROM, DISARMED, FAILSAFE, IDENT, SEARCHING
 from core.engine.defaults_file import defaults_toml
 from core.engine.config import DETECTOR_KEYS, GAIN_KEYS, SETPOINT_KEYS
-from core.control import FLOOR_MARGIN_M, check_floor, depth_limit_py   # (the floor's rule)
+from core.control import (FLOOR_MARGIN_M, check_floor, check_floor_age,   # (the floor's rules)
+                          depth_limit_py)
 
 
 #: the operator's commands: op -> the name of its handler (a method of the engine), in the
@@ -301,6 +302,8 @@ class Commands:
         check_standoff(sp.x_d, self.config.min_standoff_m)
         if "z_d" in changed:   # (the floor: as x_d's reach)
             check_floor(sp.z_d, *self.water_depth())
+            if self.fusion.floor_stated_m == math.inf:   # (the DVL's floor alone: its age)
+                check_floor_age(sp.z_d, self.fusion.depth_taken, self.fusion.floor_seen, self.t)
         if "x_d" in changed:
             check_reach(sp.x_d, *self.sonar_range(det if det is not None else self.detector.config))
         if det is not None and det.min_range_m > self.config.min_standoff_m:

@@ -8,7 +8,7 @@ from core.control import (DEFAULT_STANDOFF_M, GAIN_BOUNDS, SETPOINT_BOUNDS, Gain
 from core.detect import DetectorConfig
 from core.detect.scan import ScanConfig
 from core.fossen import SONAR_LEVER_ARM
-from core.limits import SONAR_MAX_RANGE_M
+from core.limits import DVL_BOTTOM_RANGE, SONAR_MAX_RANGE_M
 from core.fields import Rule, setting, validate
 from core.validate import ParameterError
 from core.manoeuvre import IdentPlan
@@ -179,6 +179,10 @@ class EngineConfig:
         ``core.control.FLOOR_MARGIN_M`` is refused and the depth law is held above that
         (:meth:`Engine.water_depth` also knows the floor from the DVL's altitude: the
         shallower of the two). None (default): from the DVL alone.
+    dvl_max_altitude_m : float
+        The DVL's rated bottom-tracking altitude, m (``core.limits.dvl_rated_altitude_m``: an
+        A50's 50 m, the simulator's DVL its own ``dvl_max_altitude``); an altitude beyond it
+        shows no floor (:func:`core.fusion.note_floor`). Default 1000 m: the DVL unknown.
     min_standoff_m : float
         TOO NEAR when the wall may be nearer than this (estimated x - 2 sigma_x), m, in
         [detector.min_range_m, 10] (default 1.0); an x_d below it is refused.
@@ -251,6 +255,10 @@ class EngineConfig:
         doc="the water's depth where the vehicle works, as stated (a z_d within 1 m of it is "
             "refused, the depth law held 1 m above it; the DVL's altitude too); none = known "
             "from the DVL")
+    dvl_max_altitude_m: float = setting(
+        DVL_BOTTOM_RANGE.hi, lo=0.0, lo_open=True, hi=DVL_BOTTOM_RANGE.hi, unit="m",
+        doc="the DVL's rated bottom-tracking altitude (an A50's 50 m): an altitude beyond it "
+            "shows no floor; default: the deepest any DVL the core reads tracks")
     min_standoff_m: float = setting(
         DEFAULT_STANDOFF_M, lo=0.0, lo_open=True, hi=10.0, unit="m",
         doc="TOO NEAR when x - 2 sigma_x is below this; an x_d below it is refused")

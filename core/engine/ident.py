@@ -7,9 +7,9 @@ import math
 
 import numpy as np
 
-from core.control import nearest_wall_py as nearest_wall, saturate
+from core.control import FLOOR_MARGIN_M, depth_limit_py, nearest_wall_py as nearest_wall, saturate
 from core.fusion import Estimate
-from core.manoeuvre import ident_step, ident_thrust, parse_ident
+from core.manoeuvre import AXES, IdentPlan, ident_step, ident_thrust, parse_ident
 from core.modes import CORNER, DISARMED, FAILSAFE, IDENT, TOO_NEAR
 from core.engine.config import IDENT_CLEARANCE_M
 from core.engine.ladder import contradicts
@@ -17,8 +17,69 @@ from core.engine.machine import IdentEnd, IdentRun, Situation, action, guard
 from core.engine.telemetry import _f
 
 
+#: the step of :func:`heave_excursion`'s integration, s
+_EXCURSION_DT = 0.05
+
+
+def heave_excursion(plan: IdentPlan, model) -> float:
+    """How far below where its heave block begins the plan's open-loop heave script takes the
+    vehicle, m (0 without a heave block), on the controller's ``model`` (:class:`core.control.
+    NominalModel`): its heave row ``M_33 w' = tau_Z - (Dl_3 + Dq_3 |w|) w + W - B`` from rest,
+    integrated (semi-implicit Euler, :data:`_EXCURSION_DT`) over the block's doublets and
+    sweep; the deepest depth reached. What IDENT's start judges against the floor
+    (:meth:`Ident._ident_floor_unfit`; safety review 20, finding 2: the 3 m basin's doublets
+    reached the floor 16 times)."""
+    if "heave" not in plan.axes:
+        return 0.0
+    t0 = plan.lead_s + plan.axes.index("heave") * plan.axis_s
+    m, dl, dq = float(model.M[2, 2]), float(model.Dl[2]), float(model.Dq[2])
+    g, i = float(model.W - model.B), AXES["heave"]
+    z = w = deepest = 0.0
+    for k in range(int(math.ceil(plan.axis_s / _EXCURSION_DT))):
+        tau = ident_thrust(plan, t0 + k * _EXCURSION_DT, model.tau_max)[i]
+        w += _EXCURSION_DT * (tau - (dl + dq * abs(w)) * w + g) / m
+        z += _EXCURSION_DT * w
+        deepest = max(deepest, z)
+    return deepest
+
+
 class Ident:
     """The identification manoeuvre (a part of :class:`core.engine.Engine`)."""
+
+    def _ident_floor_near(self, est: Estimate | None) -> str | None:
+        """Why IDENT stops for the floor (None: clear of it): the depth (the estimate's, else
+        the depth last taken) at or below the depth law's floor, :func:`core.control.
+        depth_limit` of the water's depth the core knows (its open-loop heave, or a sinking
+        vehicle's drift, is held by no depth law)."""
+        water, whence = self.water_depth()
+        lim = depth_limit_py(water)
+        z = est.z if est is not None and math.isfinite(est.z) else self.fusion.depth_taken
+        if not z >= lim:
+            return None
+        return (f"IDENT stopped: the floor: {z:.2f} m deep, at or below {lim:.2f} m "
+                f"({FLOOR_MARGIN_M:g} m above the floor, the water {water:.2f} m deep, {whence})")
+
+    def _ident_floor_unfit(self, plan: IdentPlan) -> str | None:
+        """Why the plan may not start for the floor (None: it may): its heave block's excursion
+        (:func:`heave_excursion`, on the controller's model) below where the block begins (the
+        present depth, or z_d if deeper and held before it) passes the depth law's floor of
+        the water's depth the core knows (none known: it may; its guard judges the floor
+        once one is)."""
+        water, whence = self.water_depth()
+        if water == math.inf or "heave" not in plan.axes:
+            return None
+        lim = depth_limit_py(water)
+        z = self.fusion.depth_taken
+        start = z if math.isfinite(z) else 0.0
+        if plan.hold_depth:
+            start = max(start, self.follower.z_d_held())
+        exc = heave_excursion(plan, self.model)
+        if start + exc <= lim:
+            return None
+        return (f"the plan's heave reaches about {start + exc:.2f} m deep ({exc:.2f} m below "
+                f"{start:.2f} m, on the model), below {lim:.2f} m ({FLOOR_MARGIN_M:g} m above the "
+                f"floor, the water {water:.2f} m deep, {whence}): lower its heave amplitudes or "
+                f"fly it in deeper water")
 
     def _ident_wall(self, est: Estimate | None, since: float) -> float | None:
         """The wall's distance, m, when a fix captured at ``since`` or later, accepted or a
@@ -118,6 +179,9 @@ class Ident:
         unknown = self._ident_wall_unknown(self.estimate, since)
         if unknown is not None:
             return {"ok": False, "op": "ident", "error": f"identification manoeuvre refused: {unknown}"}
+        unfit = self._ident_floor_unfit(plan)
+        if unfit is not None:
+            return {"ok": False, "op": "ident", "error": f"identification manoeuvre refused: {unfit}"}
         near = self._ident_wall(self.estimate, since)
         if near is not None:
             return {"ok": False, "op": "ident", "error": (
@@ -159,6 +223,12 @@ def ident_wall_near(e, s: Situation) -> str | None:
     estimate (valid: x; dead-reckoned: x - 2 sigma_x), puts the wall within the clearance."""
     near = e._ident_wall(s.est, e.mode_state.ident.t0)
     return f"wall {near:.1f} m away: identification stopped" if near is not None else None
+
+
+@guard
+def ident_floor_near(e, s: Situation) -> str | None:
+    """The depth at or below the depth law's floor (:meth:`Ident._ident_floor_near`)."""
+    return e._ident_floor_near(s.est)
 
 
 @guard

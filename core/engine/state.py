@@ -37,7 +37,7 @@ from typing import Any
 
 import numpy as np
 
-from core.fusion import DVL_RETEST_STATE, GYRO_VERDICT_STATE
+from core.fusion import DVL_RETEST_STATE, FLOOR_RUN_STATE, GYRO_VERDICT_STATE
 
 #: the schema version of :class:`EngineState` (a recording with another one is refused)
 STATE_VERSION = 3   # 2: the mode machine's state one record, mode_state; 3: WALL END's runs in time
@@ -148,6 +148,7 @@ NOT_STATE: dict[str, dict[str, tuple[str, str]]] = {
                          "_dvl ... _fix_var, read from it) and the history's place in _ring"),
         "_stv": (DERIVED, "_st as a memoryview (the intake's stores)"),
         "floor_stated_m": (CONFIG, "EngineConfig.floor_depth_m (in _st)"),
+        "dvl_max_altitude_m": (CONFIG, "EngineConfig.dvl_max_altitude_m (in _st)"),
         "_est_v": (DERIVED, "a view of _st: the last tick's estimate"),
         "_ring": (DERIVED, "the tick history's ring (the state's _ticks, made from it)"),
         "_dvl_s": (DERIVED, "the state's _dvl (its property's)"),
@@ -432,7 +433,8 @@ ADDED_SINCE = {"engine": {"_corner_run": None, "_pre_turn": None, "_detector_cha
                           "_dvl_against_rate": 0.0, "_dvl_ref_t": 0.0, "_dvl_ref_d": 0.0,
                           **dict.fromkeys(DVL_RETEST_STATE, 0.0),
                           **dict.fromkeys(GYRO_VERDICT_STATE, 0.0),
-                          "_floor_seen_m": math.inf, "_floor_seen_t": 0.0}}
+                          "_floor_seen_m": math.inf, "_floor_seen_t": 0.0,
+                          **dict.fromkeys(FLOOR_RUN_STATE, 0.0)}}
 
 
 #: state removed since version 3's first recordings, by part: read from such a recording and
