@@ -797,6 +797,13 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
         self.stretch_tap_open = True
         return tap
 
+    def warm(self) -> None:
+        """The stretch tap's compiled writers loaded now, before the loop is timed (a run's
+        caller, as ``core.clock.warm_engine``; ``core.recording.stretch_tap.warm``): not at
+        the loop's first hand-over and first broken tick (~10 ms and ~1 000 minor faults)."""
+        from core.recording import stretch_tap as ST
+        ST.warm()
+
     def stretch_tap_done(self, tap: Any) -> None:
         """The stretch driver's run over: the engine's kits refused again while recording."""
         self.stretch_tap_open = False

@@ -303,6 +303,20 @@ def ring_poll_nb(mem, head, limit, size, rows, m, num, nfields, t, armed, out): 
     out[0], out[1], out[2] = 1, head + need, need
 
 
+def warm() -> None:
+    """The tap's compiled writers (:func:`ring_rows_nb`, :func:`ring_poll_nb`) loaded from
+    numba's cache now, each called once with the argument types the tap's calls give them and
+    nothing to write (no tick; no room), so that neither loads inside the recorded loop: their
+    first calls there had cost it ~10 ms and ~1 000 minor faults a run (the cached code mapped
+    in; docs/PERFORMANCE.md, rec, session 20). Called before the loop is timed, as the
+    engine's kernels are (``core.clock.warm_engine``; ``ProcessRecorder.warm``)."""
+    mem, out = np.zeros(_RING_AT8 + 8), np.zeros(4, dtype=np.int64)
+    block, trows = np.zeros((1, TAP_WIDTH)), np.zeros((1, 8))
+    keys, nums, nf = np.zeros(0), np.zeros(0), np.zeros(0, dtype=np.int64)
+    ring_rows_nb(mem, 0, 0, 64, block, trows, 0, 0, keys, nums, nf, 0.0, 0.0, 0.0, False, out)
+    ring_poll_nb(mem, 0, -1, 64, trows, 0, 0.0, 0, 0.0, 0.0, out)
+
+
 class StretchTap:
     """The lockstep recorder's side of a recorded run's stretches (the module docstring):
     ``arrays`` for the driver's compiled loop (:func:`tap_tick_nb`), and the calls the driver

@@ -521,6 +521,8 @@ def _run(scenario: Any, seed: int | None, duration: float | None, record: str | 
     # bench/bench_startup.py measures it), as a real-time loop loads them before its first
     # tick; at fix fidelity no image is detected, so the detector's are left unloaded
     warm_engine(engine, WARM_PARTS if fidelity == "image" else ("follower", "surge_monitor", "fusion"))
+    if rec is not None and hasattr(rec, "warm"):   # (the recorder's own: its stretch tap's)
+        rec.warm()
     w0, c0 = time.perf_counter(), time.process_time()
     try:
         # (an identification run: every tick per tick, from the start; a recorded one's
