@@ -181,6 +181,29 @@ def test_stretched_recording_replays_exactly(flown):
     assert rep["exact"], rep["differences"]
 
 
+def test_the_taps_writers_were_loaded_ahead_with_the_types_of_the_loops_calls(flown):
+    """``stretch_tap.warm`` (run_scenario's, before the loop is timed) loads the tap's compiled
+    writers with the argument types the recorded loop's calls give them: the runs above added
+    no signature of their own (a second one is a load, ~10 ms and ~1 000 minor faults, inside
+    the recorded loop: docs/PERFORMANCE.md, rec, session 20)."""
+    from core.recording import stretch_tap as ST
+    assert flown["stretched"]["status"]["frames"] > 0   # (the runs wrote through the tap)
+    assert len(ST.ring_rows_nb.signatures) == 1, ST.ring_rows_nb.signatures
+    assert len(ST.ring_poll_nb.signatures) == 1, ST.ring_poll_nb.signatures
+    ST.warm()   # (warm again: the same types, nothing new loaded)
+    assert len(ST.ring_rows_nb.signatures) == len(ST.ring_poll_nb.signatures) == 1
+
+
+def test_a_recorded_run_warms_its_recorder_before_its_loop_is_timed(tmp_path, monkeypatch):
+    import sim.experiments.run as R
+    calls = []
+    warm, loop = P.ProcessRecorder.warm, R.run_lockstep
+    monkeypatch.setattr(P.ProcessRecorder, "warm", lambda self: (calls.append("warm"), warm(self)))
+    monkeypatch.setattr(R, "run_lockstep", lambda *a, **kw: (calls.append("loop"), loop(*a, **kw))[1])
+    run_scenario(load_scenario("paper-calm"), 3, 1.0, record=str(tmp_path / "r.mcap"), keep_series=False)
+    assert calls == ["warm", "loop"]
+
+
 def test_kinds_key_names_each_poll_of_rows_by_its_kinds_in_order():
     assert kinds_of_key(kinds_key((1.0, 2.0, 0.0, 3.0))) == (1.0, 2.0, 0.0, 3.0)
     assert kinds_key((1.0, 2.0)) != kinds_key((2.0, 1.0))

@@ -83,11 +83,9 @@ def warm_stretch() -> None:
             eng.quiet_tick(*got)
     from sim.stretch import run_lockstep as run_stretched   # the driver's compiled loop too
     run_stretched(eng, link, 2.0, stretch=True)
-    # a recorded run's stretch tap: its ring writer (core.recording.stretch_tap) on no tick
-    from core.recording.stretch_tap import new_tap, ring_rows_nb
-    block, trows = new_tap(1, 1)[:2]
-    ring_rows_nb(np.zeros(64), 0, 0, 256, block, trows, 0, 0, np.zeros(1), np.zeros(1),
-                 np.zeros(1, dtype=np.int64), 0.0, 0.0, 1.0, False, np.zeros(4, dtype=np.int64))
+    # a recorded run's stretch tap: its ring writers (core.recording.stretch_tap) on no tick
+    from core.recording.stretch_tap import warm
+    warm()
 
 
 def warm_stretch_sim(link) -> None:
