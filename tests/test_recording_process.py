@@ -508,3 +508,22 @@ def test_the_close_returns_once_the_child_says_the_file_is_finished(tmp_path):
     with pytest.raises(ChildProcessError):   # reaped: by the close itself or by its thread
         os.waitpid(pid, os.WNOHANG)
     assert _messages(tmp_path / "done.mcap")
+
+
+@pytest.mark.skipif(not hasattr(__import__("os"), "SCHED_BATCH"), reason="Linux's scheduling policies")
+def test_the_child_and_the_status_thread_never_preempt_the_loop_on_waking(tmp_path):
+    """The recorder's child (every thread of it: the disk's too) and the loop's status thread
+    run as ``SCHED_BATCH`` (``fork.batch_policy``: their wake-ups wait for the scheduler's
+    tick or a free core, their share of the CPU a nice-0 thread's); the loop's own thread
+    keeps its policy."""
+    import os
+    rec = ProcessRecorder(tmp_path / "batch.mcap")
+    try:
+        assert rec.ready.wait(30.0)
+        tids = [int(t) for t in os.listdir(f"/proc/{rec._proc.pid}/task")]
+        assert len(tids) >= 2   # (its main thread and the one that sends the file to the disk)
+        assert {os.sched_getscheduler(t) for t in tids} == {os.SCHED_BATCH}
+        assert os.sched_getscheduler(rec._reader.native_id) == os.SCHED_BATCH
+        assert os.sched_getscheduler(0) == os.SCHED_OTHER
+    finally:
+        rec.close()

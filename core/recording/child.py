@@ -79,6 +79,11 @@ def _child(sock_fd: int) -> int:
     """The recorder's writing half (module docstring): its pipe from the parent on fd 0, its
     reports to it on fd 1, ``sock_fd`` the socket that brings the lock's and the ring's fds."""
     import signal
+    from core.recording.fork import batch_policy
+    # its wake-ups never preempt the parent's loop on the loop's core (its threads, the disk's
+    # one too, started below, SCHED_BATCH: the same share of the CPU; a forked child's since
+    # the fork: fork._forked_child)
+    batch_policy()
     # a Ctrl-C at the terminal reaches the whole process group: the parent stops its run, the
     # child goes on to the end of its pipe and finishes the file
     signal.signal(signal.SIGINT, signal.SIG_IGN)

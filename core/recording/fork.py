@@ -198,6 +198,25 @@ class _Child:
 _STARTED: list = []   # the child :func:`prestart` started, not yet taken by a ProcessRecorder
 
 
+def batch_policy() -> None:
+    """The calling thread (and the threads it starts after) scheduled as ``SCHED_BATCH``
+    (Linux; elsewhere, or refused, as it was): the same share of the CPU as any thread of
+    nice 0, but its wake-ups never preempt the thread running on the core it wakes on (they
+    wait for the scheduler's tick, or for a free core). The recorder's child (its main thread
+    and the one that sends the file to the disk) and the loop's status thread wake many times
+    a second, each for a few ms of work; the lockstep loop, never waiting, is the thread they
+    would preempt when no core is free (docs/PERFORMANCE.md, rec, session 20). Its share,
+    unlike a nice value or ``SCHED_IDLE``'s, is not cut: under load the child keeps pace with
+    the loop, so the ring does not fill and the close does not wait longer."""
+    setter = getattr(os, "sched_setscheduler", None)
+    if setter is None:   # pragma: no cover - not Linux
+        return
+    try:
+        setter(0, os.SCHED_BATCH, os.sched_param(0))
+    except OSError:   # pragma: no cover - refused (a sandbox's seccomp)
+        pass
+
+
 def prestart() -> None:
     """Start the recorder's child now (:class:`_Child`), for the
     :class:`~core.recording.process.ProcessRecorder` that this process opens next to take: its
@@ -237,6 +256,7 @@ def _forked_child(fin: int, out: int, sock: int) -> None:
         import gc
         import fcntl
         import signal
+        batch_policy()   # (from its first work on, its imports among it: child._child)
         gc.freeze()
         gc.enable()
         # the parent's own signal handlers are not this process' (a started child has none)

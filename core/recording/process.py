@@ -80,7 +80,7 @@ from core.recording.base import (ESTIMATE_FIELDS, EngineRecorder, FrameSelection
 # the child's start (forked or started: core.recording.fork), here as before; the writer's
 # modules are the child's alone (core.recording.child): this, the loop's side, imports none
 from core.recording.fork import (_BOOT, FORK, _Child, _Forked, _STARTED, _child_path,  # noqa: F401
-                                 _may_fork, _take_child, prestart)
+                                 _may_fork, _take_child, batch_policy, prestart)
 # the ring's layout and the pipe's framing, which the child reads too (its own module: neither
 # side imports the other)
 from core.recording.ring import (  # noqa: F401
@@ -423,6 +423,7 @@ class ProcessRecorder(FrameSelection, EngineRecorder):
 
     # ------------------------------------------------------------------ the child's reports
     def _read(self) -> None:
+        batch_policy()   # (its wake-ups, a report every STATUS_S, never preempt the loop)
         while True:
             msg = _recv(self._proc.stdout)
             if msg is None:
