@@ -47,6 +47,37 @@ class FakeClock:
             return self._t
 
 
+class LoopCommands:
+    """Operator commands applied on the loop's own thread, as the core service applies them
+    (``CoreService`` serves its channel in ``on_tick``): the engine is no thread-safe object,
+    and a command applied from the test's thread raced the ticks (an arm's armed heartbeat
+    read by a tick before the arm returned: "vehicle armed by another station", under load).
+    ``serve(engine)`` from ``on_tick``; ``__call__(cmd)`` waits for the ack (``timeout_s``
+    real time, then TimeoutError naming the command)."""
+
+    def __init__(self, timeout_s: float = 20.0) -> None:
+        import queue
+        self._q = queue.Queue()
+        self.timeout_s = timeout_s
+
+    def serve(self, engine) -> None:
+        while not self._q.empty():
+            cmd, box, done = self._q.get_nowait()
+            try:
+                box.append(engine.command(cmd))
+            finally:
+                done.set()
+
+    def __call__(self, cmd: dict) -> dict:
+        import threading
+        box: list = []
+        done = threading.Event()
+        self._q.put((cmd, box, done))
+        if not done.wait(self.timeout_s) or not box:
+            raise TimeoutError(f"the loop did not apply {cmd} within {self.timeout_s:g} s")
+        return box[0]
+
+
 def free_udp_port() -> int:
     """A UDP port on 127.0.0.1 that was free a moment ago (for a MAVLink endpoint in a test)."""
     import socket

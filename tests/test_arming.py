@@ -24,7 +24,7 @@ from core.clock import run_realtime
 from core.engine import DISARMED, FOREIGN_ARM_REASON, SEARCHING, SERVOING, Engine
 from sim.scenario import build, load_scenario
 
-from helpers import free_udp_port, wait_for
+from helpers import LoopCommands, free_udp_port, wait_for
 
 #: the current towards the wall (the default wall faces north; the vehicle starts south of it)
 CURRENT = {"speed_mps": 0.2, "direction_deg": 0.0}
@@ -125,7 +125,10 @@ def vehicle_in_a_current(tmp_path, request):
     ticks: list[tuple[str, str, np.ndarray]] = []
     lock = threading.Lock()
 
+    cmd = LoopCommands()
+
     def on_tick(e):
+        cmd.serve(e)
         with lock:
             ticks.append((e.mode, e.mode_reason, e.tau.copy()))
 
@@ -138,7 +141,7 @@ def vehicle_in_a_current(tmp_path, request):
         # the engine's kernels loaded (run_realtime's warm_engine) and ticking: under load that
         # took seconds, eating into the spoof's window
         assert wait_for(lambda: len(ticks) >= 10, 60.0), "the core did not start ticking"
-        yield veh, hw, eng, ticks, lock, port
+        yield veh, hw, eng, ticks, lock, port, cmd
     finally:
         stop.set()
         th.join(2.0)
@@ -201,7 +204,7 @@ def test_spoofed_armed_heartbeats_through_the_gcs_port_never_arm_the_core(vehicl
     core's port (a router that forwards everything, or a sender on the tether's network):
     the core sees "armed" heartbeats flipping, and stays DISARMED at zero thrust, saying why."""
     from core.drivers.mavlink import NEUTRAL, mavlink2_connection
-    veh, hw, eng, ticks, lock, port = vehicle_in_a_current
+    veh, hw, eng, ticks, lock, port, cmd = vehicle_in_a_current
     spoof = mavlink2_connection(f"udpin:127.0.0.1:{port}", source_system=1, source_component=1)
     direct = mavlink2_connection(f"udpout:127.0.0.1:{veh.mav_port}", source_system=1, source_component=1)
     try:
@@ -236,10 +239,10 @@ def test_hostile_datagrams_straight_at_the_cores_port_change_no_mode(vehicle_in_
     current, thrusting, in the mode it was in."""
     from core.drivers.mavlink import LINK_DEVICE
     from test_mavlink_link_errors import send_hostile
-    veh, hw, eng, ticks, lock, port = vehicle_in_a_current
+    veh, hw, eng, ticks, lock, port, cmd = vehicle_in_a_current
     ap = hw.autopilot
     if armed:
-        assert eng.command({"op": "arm"})["ok"]
+        assert cmd({"op": "arm"})["ok"]
         assert wait_for(lambda: eng.armed and np.any(eng.tau) and np.any(veh.mav.tau()), 10.0)
     with lock:
         k0 = len(ticks)
@@ -272,7 +275,7 @@ def test_hostile_datagrams_straight_at_the_cores_port_change_no_mode(vehicle_in_
 def test_vehicle_armed_from_a_ground_station_leaves_the_core_disarmed_then_the_operator_arms(
         vehicle_in_a_current):
     from core.drivers.mavlink import NEUTRAL, mavlink, mavlink2_connection
-    veh, hw, eng, ticks, lock, port = vehicle_in_a_current
+    veh, hw, eng, ticks, lock, port, cmd = vehicle_in_a_current
     gcs = mavlink2_connection(f"udpin:127.0.0.1:{port}", source_system=255, source_component=230)
     try:
         assert gcs.wait_heartbeat(timeout=5) is not None
@@ -288,7 +291,7 @@ def test_vehicle_armed_from_a_ground_station_leaves_the_core_disarmed_then_the_o
         # the core's MANUAL_CONTROL is neutral: the vehicle, armed, produces no thrust from it
         assert veh.mav.manual == NEUTRAL and not np.any(veh.mav.tau())
         # the operator's arm works (the vehicle is armed already: ArduSub ACKs it)
-        ack = eng.command({"op": "arm"})
+        ack = cmd({"op": "arm"})
         assert ack["ok"], ack
         assert wait_for(lambda: eng.armed and np.any(eng.tau) and np.any(veh.mav.tau()), 5.0)
         # the ground station disarms it: the core is disarmed and stays so when it re-arms
@@ -313,8 +316,8 @@ def test_arm_refused_when_the_pilot_gain_leaves_half_the_laws_thrust(vehicle_in_
     surge monitor and the evasions would count on thrust that never arrives. The arm is refused
     before anything is sent, each short axis named with the fix; nothing changed (DISARMED,
     the vehicle disarmed, zero thrust) while a 0.2 m/s current sets it in."""
-    veh, hw, eng, ticks, lock, port = vehicle_in_a_current
-    got = eng.command({"op": "arm"})
+    veh, hw, eng, ticks, lock, port, cmd = vehicle_in_a_current
+    got = cmd({"op": "arm"})
     assert not got["ok"], got
     assert got["error"] == (
         "cannot arm: the vehicle cannot deliver the law's thrust (tau_max): X at most 20.0 of "

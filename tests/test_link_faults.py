@@ -33,7 +33,7 @@ from core.engine.config import (CORE_ARM_REASON, LINK_FAULT_PREFIX, LINK_FAULT_R
 from core.hwlink import autopilot_fault
 from sim.scenario import build, load_scenario
 
-from helpers import free_udp_port, wait_for
+from helpers import LoopCommands, free_udp_port, wait_for
 
 #: 0.1 m/s towards the wall (the default wall faces north; the vehicle starts south of it)
 CURRENT = {"speed_mps": 0.1, "direction_deg": 0.0}
@@ -243,7 +243,10 @@ def vehicle_in_a_current(tmp_path):
     ticks: list = []
     lock = threading.Lock()
 
+    cmd = LoopCommands()
+
     def on_tick(e):
+        cmd.serve(e)
         with lock:
             ticks.append((e.mode, e.mode_reason, e.tau.copy()))
 
@@ -261,7 +264,7 @@ def vehicle_in_a_current(tmp_path):
         assert wait_for(lambda: all(not h.stale for h in hw.health().values()), 10.0), hw.health()
         th.start()
         assert wait_for(lambda: len(ticks) > 10 or died, 60.0) and not died, died  # warmed
-        yield veh, hw, eng, ticks, lock
+        yield veh, hw, eng, ticks, lock, cmd
     finally:
         stop.set()
         th.join(2.0)
@@ -272,8 +275,8 @@ def vehicle_in_a_current(tmp_path):
 def test_a_mode_switched_mid_flight_is_a_link_fault_and_switched_back_the_flight_resumes(
         vehicle_in_a_current):
     from core.drivers.mavlink import NEUTRAL
-    veh, hw, eng, ticks, lock = vehicle_in_a_current
-    assert eng.command({"op": "arm"})["ok"]
+    veh, hw, eng, ticks, lock, cmd = vehicle_in_a_current
+    assert cmd({"op": "arm"})["ok"]
     assert wait_for(lambda: eng.armed and np.any(veh.mav.tau()), 5.0)
     veh.mav.inject_mode("STABILIZE")     # another station, or ArduSub's own failsafe
     want = f"{LINK_FAULT_PREFIX}the autopilot is in STABILIZE mode, not MANUAL: neutral thrust"
@@ -298,8 +301,8 @@ def test_late_attitude_copies_in_a_current_keep_the_arm_and_the_flight(vehicle_i
     and a 0.1 m/s current set it onto the wall (sonar clearance 0.038 m, 378 contact ticks in
     60 s). Over real MAVLink, one copy then three in a row: ignored and counted, the flight
     goes on, no arm-ending reason."""
-    veh, hw, eng, ticks, lock = vehicle_in_a_current
-    assert eng.command({"op": "arm"})["ok"]
+    veh, hw, eng, ticks, lock, cmd = vehicle_in_a_current
+    assert cmd({"op": "arm"})["ok"]
     assert wait_for(lambda: eng.armed and eng.mode == SERVOING and np.any(veh.mav.tau()), 10.0)
     ap = hw.autopilot
     veh.mav.inject_late_attitude(1.5)
@@ -326,8 +329,8 @@ def test_a_heartbeat_gap_over_mavlink_keeps_clear_on_the_sonar_and_the_flight_re
     current set it in), MANUAL_CONTROL passed; the heartbeat back, the flight resumes."""
     from core.drivers.mavlink import NEUTRAL
     from core.engine import FAILSAFE
-    veh, hw, eng, ticks, lock = vehicle_in_a_current
-    assert eng.command({"op": "arm"})["ok"]
+    veh, hw, eng, ticks, lock, cmd = vehicle_in_a_current
+    assert cmd({"op": "arm"})["ok"]
     assert wait_for(lambda: eng.armed and eng.mode == SERVOING and np.any(veh.mav.tau()), 10.0)
     veh.mav.inject_heartbeat_gap(6.0)
     want = f"{LINK_FAULT_PREFIX}autopilot heartbeat lost"
@@ -355,11 +358,11 @@ def test_the_attitude_lost_too_ends_the_keep_clear_with_neutral_thrust_and_its_r
     MAVLink (the virtual vehicle's fault injection)."""
     from core.drivers.mavlink import NEUTRAL
     from core.engine import FAILSAFE
-    veh, hw, eng, ticks, lock = vehicle_in_a_current
+    veh, hw, eng, ticks, lock, cmd = vehicle_in_a_current
     with pytest.raises(ValueError, match="no such periodic message ATTITUDES"):
         veh.mav.inject_gap(1.0, ("ATTITUDES",))       # named, nothing withheld
     assert not veh.mav.quiet_until
-    assert eng.command({"op": "arm"})["ok"]
+    assert cmd({"op": "arm"})["ok"]
     assert wait_for(lambda: eng.armed and eng.mode == SERVOING and np.any(veh.mav.tau()), 10.0)
     veh.mav.inject_gap(12.0, ("HEARTBEAT",))
     keeping = "keeping clear of the wall on the sonar while the autopilot's attitude arrives"

@@ -551,6 +551,7 @@ class MavlinkAutopilot:
         self.heartbeats_sent = 0
         self._armed = False
         self._armed_by_core = False
+        self._arm_pending = False   # (:meth:`arm` under way)
         #: the stream's last ATTITUDE time_boot_ms, ms, and its arrival, s
         #: (:meth:`_attitude_boot_time`; None before one)
         self._att_boot_ms: int | None = None
@@ -792,8 +793,18 @@ class MavlinkAutopilot:
         The joystick gain is read first (up to ``ack_timeout_s``) so that thrust is scaled
         right from the first command."""
         self.wait_params(self.ack_timeout_s)
-        self._command_long(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, "arm", 1.0)
         with self._state_lock:
+            # an armed heartbeat while the arm is under way (ArduSub sends one with its ACK)
+            # is the core's arm: read before this returns, it was "another station's"
+            self._arm_pending = True
+        try:
+            self._command_long(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, "arm", 1.0)
+        except BaseException:
+            with self._state_lock:
+                self._arm_pending = self._armed_by_core = False
+            raise
+        with self._state_lock:
+            self._arm_pending = False
             self._armed = True  # the next heartbeat confirms or corrects it
             self._armed_by_core = True
 
@@ -1087,6 +1098,8 @@ class MavlinkAutopilot:
                 self._armed = armed
                 if not armed:
                     self._armed_by_core = False
+                elif self._arm_pending:
+                    self._armed_by_core = True
                 if mode != self.mode:
                     self.mode, self._mode_t = mode, t
                 self._samples.append(AutopilotState(t=t, armed=armed, mode=mode))
