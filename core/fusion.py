@@ -1514,7 +1514,12 @@ class WallEstimator:
             else:
                 self._restamp_fix(t)
             code = propagate_state(t, self._st, self._ring)
-        return self._estimate()
+        est = self._estimate()
+        if self._att_q:   # (a scanning sonar's: the autopilot's yaw rate once the gyro is refused)
+            r = self.yaw_rate_in_force(t, est.r)
+            if r != est.r:
+                _set(est, "r", r)
+        return est
 
     def _estimate(self) -> Estimate:
         """The last tick's estimate, made from :attr:`_st`: valid only right after
@@ -1686,7 +1691,7 @@ class WallEstimator:
         att = self._att
         if att is not None and math.isfinite(att.psi):
             hist = self._att_q   # (the attitude's yaw over the last GYRO_ATT_HISTORY_S, kept
-            if not hist or hist[-1][0] != att.t:   # while the gyro is refused too: the de-skew's)
+            if not hist or hist[-1][0] != att.t:   # while the gyro is refused too: yaw_rate_in_force)
                 hist.append((float(att.t), float(att.psi)))
                 while hist[0][0] < att.t - GYRO_ATT_HISTORY_S:
                     hist.popleft()
@@ -1736,25 +1741,27 @@ class WallEstimator:
             self._shift_psi(math.remainder(target - psi_now, _TWO_PI))
         return True
 
-    def deskew_yaw_rate(self, t: float, r: float) -> float:
-        """The yaw rate, rad/s, a scanning sonar's de-skew is to integrate at tick ``t``
-        (``Scanning._scan_tick``'s odometry): the estimate's ``r`` while the gyro is taken; while
-        a verdict refuses it (the estimate's r is 0 then: psi from the fixes or the attitude)
-        or the gyro it had fell silent, the autopilot's yaw rate over its last two ATTITUDE
-        samples (:meth:`judge_gyro_by_attitude` keeps them), the last one within
-        ``gyro_timeout_s``; NaN without them (the odometry takes it as 0, as before). Without
-        it a sweep's beams were de-skewed as if the vehicle did not turn while the navigation
-        FAILSAFE swung it about the wall: bluerov2-wall in 0.1 m/s, the gyro flipped at 30 s,
-        most of the FAILSAFE's sweeps refused (a jump of 17-37 deg against the estimate)."""
+    def yaw_rate_in_force(self, t: float, r: float) -> float:
+        """The yaw rate, rad/s, the estimate gives at tick ``t`` (:meth:`propagate`) for the
+        dead-reckoned rate ``r``: ``r`` while the gyro is taken; while a verdict refuses it (r
+        is 0 then: psi from the fixes or turned with the attitude) or the gyro it had fell
+        silent, the autopilot's yaw rate over its last two ATTITUDE samples, which
+        :meth:`judge_gyro_by_attitude` keeps for a scanning sonar (the last one within
+        ``gyro_timeout_s``; without them ``r``, as before). Its readers: the laws' yaw damping
+        and a scanning sonar's de-skew (``Scanning._scan_tick``'s odometry). bluerov2-wall in
+        0.1 m/s, the gyro flipped or +3 rad/s at 30 s: with r 0 the navigation FAILSAFE swung
+        the heading +-18-21 deg about the wall (rms 11-13 deg from 42 to 60 s) and the de-skew
+        took the vehicle for still, half its sweeps refused for a 17-37 deg jump; now rms 1.1
+        deg, every sweep from 8 s after the verdict taken."""
         st = self._st
         if st[_GY_AGAINST_T] == 0.0 and (st[_HAS_GYRO] == 0.0
                                          or t - st[_GYRO_T] <= st[_GYRO_TIMEOUT]):
             return r
         hist = self._att_q
         if len(hist) < 2 or not t - hist[-1][0] <= st[_GYRO_TIMEOUT]:
-            return math.nan
+            return r
         (t0, a0), (t1, a1) = hist[-2], hist[-1]
-        return math.remainder(a1 - a0, _TWO_PI) / (t1 - t0) if t1 > t0 else math.nan
+        return math.remainder(a1 - a0, _TWO_PI) / (t1 - t0) if t1 > t0 else r
 
     def _psi_and_yaw_at_fix(self) -> tuple[float, float] | None:
         """The estimate's psi at the last applied fix's capture (its ring row: the fix's own

@@ -41,8 +41,8 @@ def fly(fault: str | None, fit: str):
     for _ in range(int(round(SECONDS / cfg.period_s))):
         link.advance(cfg.period_s)
         eng.tick()
-        records.append((eng.t, eng.mode, eng.mode_reason, eng.fixes_accepted))
-        *_, p = true_wall_state_and_sonar(sim.eta, sim.nu, followed_wall(sim.world, sim.eta))
+        _, psi, *_, p = true_wall_state_and_sonar(sim.eta, sim.nu, followed_wall(sim.world, sim.eta))
+        records.append((eng.t, eng.mode, eng.mode_reason, psi, eng.fixes_accepted))
         closest = min(closest, sim.world.clearance(np.asarray(p)))
     return records, closest, eng, sim
 
@@ -60,12 +60,14 @@ def test_a_faulty_gyro_with_a_scanning_sonar_is_refused_by_the_attitude_in_a_cur
     assert not sim.contacts and closest > 0.8, (len(sim.contacts), closest)
     assert "keeping clear of the wall on the sonar" in eng.mode_reason or any(
         "keeping clear of the wall on the sonar" in r[2] for r in fs), eng.mode_reason
-    # the FAILSAFE's sweeps de-skewed on the autopilot's yaw rate (the estimate's is 0 once the
-    # gyro is refused: WallEstimator.deskew_yaw_rate): seconds without an accepted sweep beyond
-    # its 1.6 s sweep period, from the fault on, were 6.8-11.3 s (17-37 deg jumps refused), now
-    # 2.4-4.8; from 8 s after the verdict every sweep is taken (the longest gap was 2.5-3.2 s)
+    # the estimate's yaw rate the autopilot's once the gyro is refused (it was 0:
+    # WallEstimator.yaw_rate_in_force): the FAILSAFE's heading held (it swung +-28-57 deg about
+    # the wall), its sweeps de-skewed on it: seconds without an accepted sweep beyond its 1.6 s
+    # sweep period, from the fault on, were 6.8-11.3 s (17-37 deg jumps refused), from 8 s
+    # after the verdict every sweep taken (the longest gap was 2.5-3.2 s)
     lost, late = _sweeps_lost(records, fu.gyro_contradicted_t)
-    assert lost < 6.0 and late is not None and late <= 2.0, (lost, late)
+    assert lost < 5.0 and late is not None and late <= 2.0, (lost, late)
+    assert max(abs(r[3]) for r in records if r[0] >= SECONDS - 3.0) < math.radians(6.0)
 
 
 def _sweeps_lost(records, verdict_t: float, period_s: float = 1.6):
@@ -78,10 +80,10 @@ def _sweeps_lost(records, verdict_t: float, period_s: float = 1.6):
     return float(sum(g - period_s for g in gaps if g > period_s)), (max(late) if late else None)
 
 
-def test_the_deskew_turns_with_the_autopilots_yaw_once_the_gyro_is_refused():
-    """``WallEstimator.deskew_yaw_rate``: the estimate's r while the gyro is taken; refused (or
-    fallen silent), the autopilot's yaw rate over its last two ATTITUDE samples, fresh within
-    the gyro's timeout; NaN without (the odometry takes 0, as before)."""
+def test_the_estimates_yaw_rate_is_the_autopilots_once_the_gyro_is_refused():
+    """``WallEstimator.yaw_rate_in_force`` (the estimate's r, :meth:`propagate`): the dead
+    reckoning's r while the gyro is taken; refused (or fallen silent), the autopilot's yaw rate
+    over its last two ATTITUDE samples, fresh within the gyro's timeout; else r (0) as before."""
     from core.fusion import WallEstimator, _GY_AGAINST_T
     from core.messages import AttitudeSample, GyroSample
     fu = WallEstimator()
@@ -89,16 +91,19 @@ def test_the_deskew_turns_with_the_autopilots_yaw_once_the_gyro_is_refused():
     for k, psi in enumerate((0.50, 0.52, 0.55)):
         fu.on_attitude(AttitudeSample(t=0.05 * k, phi=0.0, theta=0.0, psi=psi))
         fu.judge_gyro_by_attitude(0.05 * k)
-    assert fu.deskew_yaw_rate(0.1, 0.1) == 0.1                    # the gyro taken: its rate
+    assert fu.yaw_rate_in_force(0.1, 0.1) == 0.1 and fu.propagate(0.1).r == 0.1   # the gyro's
     fu._st[_GY_AGAINST_T] = 0.1                                    # (a verdict refused it)
-    assert fu.deskew_yaw_rate(0.1, 0.0) == pytest.approx(0.03 / 0.05)
+    assert fu.yaw_rate_in_force(0.1, 0.0) == pytest.approx(0.03 / 0.05)
+    assert fu.propagate(0.12).r == pytest.approx(0.03 / 0.05)
     for t, psi in ((0.15, math.pi - 0.01), (0.20, -math.pi + 0.01)):
         fu.on_attitude(AttitudeSample(t=t, phi=0.0, theta=0.0, psi=psi))
         fu.judge_gyro_by_attitude(t)   # (kept while the gyro is refused too)
-    assert fu.deskew_yaw_rate(0.2, 0.0) == pytest.approx(0.02 / 0.05)   # across +-pi: wrapped
-    assert math.isnan(fu.deskew_yaw_rate(0.8, 0.0))               # the attitude stale
+    assert fu.yaw_rate_in_force(0.2, 0.0) == pytest.approx(0.02 / 0.05)   # across +-pi: wrapped
+    assert fu.yaw_rate_in_force(0.8, 0.0) == 0.0 == fu.propagate(0.8).r   # the attitude stale
     fu._st[_GY_AGAINST_T] = 0.0
-    assert math.isnan(fu.deskew_yaw_rate(0.8, 0.0))               # the gyro silent 0.8 s
+    fu.on_attitude(AttitudeSample(t=0.85, phi=0.0, theta=0.0, psi=-math.pi + 0.03))
+    fu.judge_gyro_by_attitude(0.85)
+    assert fu.yaw_rate_in_force(0.85, 0.0) == pytest.approx(0.02 / 0.65)   # the gyro silent
 
 
 def test_a_healthy_gyro_with_a_scanning_sonar_is_never_judged():

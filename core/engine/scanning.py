@@ -128,8 +128,8 @@ class Scanning:
             self._alert("warning", f"gyro refused: {self.fusion.gyro_verdict_words()}; psi "
                                    f"turned with the autopilot's yaw until the next fix")
         est = self.estimate
-        if est is not None:   # (the yaw rate: the autopilot's once the gyro is refused)
-            self.odometry.update(t, est.u, est.v, self.fusion.deskew_yaw_rate(t, est.r))
+        if est is not None:   # (its r the autopilot's once the gyro is refused: yaw_rate_in_force)
+            self.odometry.update(t, est.u, est.v, est.r)
         for b in beams:
             self._on_beam(b)
         self._steer_head(t)
