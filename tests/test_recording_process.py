@@ -511,15 +511,17 @@ def test_the_close_returns_once_the_child_says_the_file_is_finished(tmp_path):
 
 
 @pytest.mark.skipif(not hasattr(__import__("os"), "SCHED_BATCH"), reason="Linux's scheduling policies")
-def test_the_child_and_the_status_thread_never_preempt_the_loop_on_waking(tmp_path):
-    """The recorder's child (every thread of it: the disk's too) and the loop's status thread
-    run as ``SCHED_BATCH`` (``fork.batch_policy``: their wake-ups wait for the scheduler's
-    tick or a free core, their share of the CPU a nice-0 thread's); the loop's own thread
-    keeps its policy."""
+def test_the_child_takes_its_cpu_from_its_own_share_and_never_preempts_the_loop(tmp_path):
+    """The recorder's child is a session of its own (``fork.own_session``: Linux's autogroup
+    gives it its own share of a busy machine, not the loop's) and, every thread of it (the
+    disk's too) and the loop's status thread, runs as ``SCHED_BATCH`` (``fork.batch_policy``:
+    their wake-ups wait for the scheduler's tick or a free core, their share of the CPU a
+    nice-0 thread's); the loop's own thread keeps its policy and its session."""
     import os
     rec = ProcessRecorder(tmp_path / "batch.mcap")
     try:
         assert rec.ready.wait(30.0)
+        assert os.getsid(rec._proc.pid) == rec._proc.pid != os.getsid(0)
         tids = [int(t) for t in os.listdir(f"/proc/{rec._proc.pid}/task")]
         assert len(tids) >= 2   # (its main thread and the one that sends the file to the disk)
         assert {os.sched_getscheduler(t) for t in tids} == {os.SCHED_BATCH}

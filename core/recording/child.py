@@ -79,10 +79,12 @@ def _child(sock_fd: int) -> int:
     """The recorder's writing half (module docstring): its pipe from the parent on fd 0, its
     reports to it on fd 1, ``sock_fd`` the socket that brings the lock's and the ring's fds."""
     import signal
-    from core.recording.fork import batch_policy
-    # its wake-ups never preempt the parent's loop on the loop's core (its threads, the disk's
-    # one too, started below, SCHED_BATCH: the same share of the CPU; a forked child's since
-    # the fork: fork._forked_child)
+    from core.recording.fork import batch_policy, own_session
+    # its CPU out of a session's share of its own, not the loop's (Linux's autogroup), and its
+    # wake-ups never preempting the parent's loop on the loop's core (its threads, the disk's
+    # one too, started below, SCHED_BATCH: the same share of the CPU); a forked child's since
+    # the fork (fork._forked_child)
+    own_session()
     batch_policy()
     # a Ctrl-C at the terminal reaches the whole process group: the parent stops its run, the
     # child goes on to the end of its pipe and finishes the file

@@ -198,6 +198,25 @@ class _Child:
 _STARTED: list = []   # the child :func:`prestart` started, not yet taken by a ProcessRecorder
 
 
+def own_session() -> None:
+    """The calling process a session of its own (``os.setsid``; elsewhere, or already a
+    session's leader, as it was). Where Linux groups the CPU by session (its autogroup,
+    ``/proc/sys/kernel/sched_autogroup_enabled``, on in many distributions' kernels), the
+    threads of one session share one session's share of a busy machine: the recorder's child
+    in the loop's session took its CPU out of the loop's own share whenever another session
+    kept a core busy (its CPU is 0.5-1x the loop's); in a session of its own it takes it from
+    its own (docs/PERFORMANCE.md, rec, session 20). Nothing else changes for
+    it: it ignores the terminal's Ctrl-C already (``child._child``), and it finishes its file
+    at the end of its pipe whenever the parent goes."""
+    setsid = getattr(os, "setsid", None)
+    if setsid is None:   # pragma: no cover - not POSIX
+        return
+    try:
+        setsid()
+    except OSError:   # (a session's leader already: a started child that is one)
+        pass
+
+
 def batch_policy() -> None:
     """The calling thread (and the threads it starts after) scheduled as ``SCHED_BATCH``
     (Linux; elsewhere, or refused, as it was): the same share of the CPU as any thread of
@@ -256,7 +275,8 @@ def _forked_child(fin: int, out: int, sock: int) -> None:
         import gc
         import fcntl
         import signal
-        batch_policy()   # (from its first work on, its imports among it: child._child)
+        own_session()    # (from its first work on, its imports among it: child._child)
+        batch_policy()
         gc.freeze()
         gc.enable()
         # the parent's own signal handlers are not this process' (a started child has none)
