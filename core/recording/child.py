@@ -79,7 +79,7 @@ def _child(sock_fd: int) -> int:
     """The recorder's writing half (module docstring): its pipe from the parent on fd 0, its
     reports to it on fd 1, ``sock_fd`` the socket that brings the lock's and the ring's fds."""
     import signal
-    from core.recording.fork import batch_policy, own_session
+    from core.recording.sched import batch_policy, own_session
     # its CPU out of a session's share of its own, not the loop's (Linux's autogroup), and its
     # wake-ups never preempting the parent's loop on the loop's core (its threads, the disk's
     # one too, started below, SCHED_BATCH: the same share of the CPU); a forked child's since

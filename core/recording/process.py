@@ -80,7 +80,8 @@ from core.recording.base import (ESTIMATE_FIELDS, EngineRecorder, FrameSelection
 # the child's start (forked or started: core.recording.fork), here as before; the writer's
 # modules are the child's alone (core.recording.child): this, the loop's side, imports none
 from core.recording.fork import (_BOOT, FORK, _Child, _Forked, _STARTED, _child_path,  # noqa: F401
-                                 _may_fork, _take_child, batch_policy, prestart)
+                                 _may_fork, _take_child, prestart)
+from core.recording.sched import batch_policy
 # the ring's layout and the pipe's framing, which the child reads too (its own module: neither
 # side imports the other)
 from core.recording.ring import (  # noqa: F401
