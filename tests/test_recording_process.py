@@ -512,9 +512,9 @@ def test_the_close_returns_once_the_child_says_the_file_is_finished(tmp_path):
 
 @pytest.mark.skipif(not hasattr(__import__("os"), "SCHED_BATCH"), reason="Linux's scheduling policies")
 def test_the_child_takes_its_cpu_from_its_own_share_and_never_preempts_the_loop(tmp_path):
-    """The recorder's child is a session of its own (``fork.own_session``: Linux's autogroup
+    """The recorder's child is a session of its own (``sched.own_session``: Linux's autogroup
     gives it its own share of a busy machine, not the loop's) and, every thread of it (the
-    disk's too) and the loop's status thread, runs as ``SCHED_BATCH`` (``fork.batch_policy``:
+    disk's too) and the loop's status thread, runs as ``SCHED_BATCH`` (``sched.batch_policy``:
     their wake-ups wait for the scheduler's tick or a free core, their share of the CPU a
     nice-0 thread's); the loop's own thread keeps its policy and its session."""
     import os
