@@ -7,7 +7,11 @@ channel P1 (pressure, bar) at ``poll_hz`` and, every ``tob1_every`` polls, F73 T
 (``echo=True`` strips the converter's echo of each request). Exception 32 ("not
 initialised": the transmitter was power-cycled) makes the driver send F48 again; other
 exceptions, CRC failures, STAT error bits and missing replies count as decode errors and
-are named in the health detail. Depth = (P1 - p_atm) 1e5 / (rho g), stamped at the reply's
+are named in the health detail; so do a reply that does not answer the request (its address
+or function another's: refused, ``foreign_replies``) and one that comes after its request's
+timeout (an F73 reply does not carry its channel, so a late TOB1 reply would answer the next
+P1 request: after a timeout the line is listened to for one more reply time and whatever
+comes is discarded, ``late_replies``). Depth = (P1 - p_atm) 1e5 / (rho g), stamped at the reply's
 arrival. A reply outside the 33X's bounds (P1, the depth it gives, TOB1: :mod:`core.limits`)
 is refused: counted and alerted (:meth:`core.drivers.SampleBuffer._refuse`).
 """
@@ -23,7 +27,7 @@ from core.limits import KELLER_TEMPERATURE, OutOfBounds, check
 from core.protocols import DecodeError
 from core.protocols.keller import (CH_P1, CH_TOB1, EXC_NOT_INITIALISED, F73_READ_FLOAT,
                                    KellerReply, KellerStream, encode_f48_request, encode_f73_request,
-                                   to_depth_sample)
+                                   reply_mismatch, to_depth_sample)
 from core.validate import bounded, integer
 
 
@@ -73,6 +77,10 @@ class KellerDepthDriver(SampleBuffer):
         self.initialised = False
         self.inits = 0
         self.timeouts = 0
+        #: replies discarded as late (after their request's timeout) and refused as not
+        #: answering the request (another address's, another function's)
+        self.late_replies = 0
+        self.foreign_replies = 0
         self.exceptions: dict[int, int] = {}
         self._replies: queue.Queue[tuple[KellerReply, float]] = queue.Queue()
         self._stream = KellerStream(echo=self.echo)
@@ -102,9 +110,37 @@ class KellerDepthDriver(SampleBuffer):
             self._replies.put((r, t))
 
     # poll thread -------------------------------------------------------------------------
+    def _late(self, reply: KellerReply, what: str) -> None:
+        """A reply that came after its request's ``reply_timeout_s`` (``what``: when it was
+        seen), discarded, counted and named: an F73 reply does not say its channel, so a late
+        TOB1 reply would answer the next P1 request (15 deg C read as 15 bar, 142.9 m: safety
+        review 20, finding 4)."""
+        self.late_replies += 1
+        self.health.add_errors(1, f"late reply to 0x{reply.function:02X} from address "
+                                  f"{reply.address} discarded ({what})")
+
+    def _quiet(self) -> None:
+        """After a timeout, the line listened to for one more reply time before the next
+        request: whatever reply comes in it is late (:meth:`_late`), then the stream starts
+        afresh (the echo waited for and any part of a reply forgotten)."""
+        end = time.monotonic() + self.reply_timeout_s
+        while (left := end - time.monotonic()) > 0:
+            try:
+                reply, _ = self._replies.get(timeout=left)
+            except queue.Empty:
+                break
+            self._late(reply, f"after its {self.reply_timeout_s:.2f} s")
+        with self._lock:
+            self._stream = KellerStream(echo=self.echo)
+            self._errors_seen = 0
+
     def _transact(self, request: bytes) -> tuple[KellerReply, float] | None:
+        """One request and its reply (None: none in ``reply_timeout_s``, then :meth:`_quiet`).
+        A reply queued before the request was sent is late; one whose function or address
+        does not answer the request (:func:`core.protocols.keller.reply_mismatch`: another
+        device's on the bus) is refused, counted and named, and the wait goes on."""
         while not self._replies.empty():  # a late reply to an earlier request
-            self._replies.get_nowait()
+            self._late(self._replies.get_nowait()[0], "before the next request")
         with self._lock:
             self._stream.expect(request)
         self.port.write(request)
@@ -115,16 +151,17 @@ class KellerDepthDriver(SampleBuffer):
                 self.timeouts += 1
                 self.health.add_errors(1, f"no reply to 0x{request[1]:02X} within "
                                           f"{self.reply_timeout_s:.2f} s")
-                with self._lock:  # forget the echo we were waiting for
-                    self._stream = KellerStream(echo=self.echo)
-                    self._errors_seen = 0
+                self._quiet()
                 return None
             try:
                 reply, t = self._replies.get(timeout=left)
             except queue.Empty:
                 continue
-            if reply.function == request[1]:
+            why = reply_mismatch(reply.address, reply.function, request)
+            if why is None:
                 return reply, t
+            self.foreign_replies += 1
+            self.health.add_errors(1, f"Keller reply refused: {why[1]}")
 
     def _exception(self, reply: KellerReply) -> None:
         self.exceptions[reply.exception] = self.exceptions.get(reply.exception, 0) + 1

@@ -264,6 +264,20 @@ def response_length(function_byte: int) -> int | None:
     return _RESPONSE_LEN.get(function_byte)
 
 
+def reply_mismatch(address: int, function: int, request: bytes) -> tuple[int, str] | None:
+    """Why a reply from ``address`` to ``function`` (without the exception flag) does not
+    answer ``request`` (the frame sent), as (the reply's offset at fault, the words), or None:
+    its function must be the request's, and its address the request's unless that was the
+    transparent 250 (:func:`decode_response`; the driver's check of each reply it takes,
+    core.drivers.depth). The channel an F73 asked for is not in its reply: a late reply to
+    another channel's request is told only by its time (the driver's quiet after a timeout)."""
+    if function != request[1]:
+        return 1, f"answers function 0x{function:02X}, request was 0x{request[1]:02X}"
+    if request[0] != TRANSPARENT_ADDRESS and address != request[0]:
+        return 0, f"from address {address}, request was to {request[0]}"
+    return None
+
+
 def decode_response(buf: bytes | bytearray, request: bytes | None = None, echo: bool = False) -> KellerReply:
     """Decode one slave reply (F48, F73, F74 or an exception).
 
@@ -302,11 +316,9 @@ def decode_response(buf: bytes | bytearray, request: bytes | None = None, echo: 
         raise DecodeError(f"Keller reply to function 0x{func & 0x7F:02X}: expected {n} bytes, got {len(b)}", 0)
     _check_crc(b, f"reply 0x{func:02X}")
     if request is not None and len(request) >= 2:
-        if (func & 0x7F) != request[1]:
-            raise DecodeError(f"Keller reply offset 1: answers function 0x{func & 0x7F:02X}, "
-                              f"request was 0x{request[1]:02X}", 1)
-        if request[0] != TRANSPARENT_ADDRESS and addr != request[0]:
-            raise DecodeError(f"Keller reply offset 0: from address {addr}, request was to {request[0]}", 0)
+        why = reply_mismatch(addr, func & 0x7F, request)
+        if why is not None:
+            raise DecodeError(f"Keller reply offset {why[0]}: {why[1]}", why[0])
     if func & EXCEPTION_FLAG:
         return KellerReply(addr, func & 0x7F, exception=b[2])
     if func == F48_INIT:
