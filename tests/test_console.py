@@ -98,7 +98,9 @@ def core(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("core")
     from sim.scenario import PAPER_CALM
     scenario = tmp / "paper_calm_long_ident_lead.toml"
-    scenario.write_text(PAPER_CALM + f"\n[ident]\nlead_s = {IDENT_LEAD_S}\n")
+    # (6 m of water: the default plan's heave, 2.6 m below z_d 0.75, is refused over the 4 m
+    # floor, tests/test_ident_floor.py)
+    scenario.write_text(PAPER_CALM + f"\n[ident]\nlead_s = {IDENT_LEAD_S}\n\n[world]\ndepth_m = 6.0\n")
     proc, addr = _start(tmp, scenario=str(scenario))
     c = Core(proc, addr)
     c.record_dir = tmp / "recordings"

@@ -219,7 +219,9 @@ def test_a_stage_skipped_outside_its_holds_in_modes_never_holds_in_them():
     _, link, cfg = build(sc, 1)
     dark = SilencedAfter(link, SonarFrame, 24.0)   # its sonar frames gone from 24 s on
     eng = CheckedEngine(dark, cfg)
-    commands = {1.0: {"op": "ident"}, 4.0: {"op": "ident_stop"}, 12.0: {"op": "stop"},
+    # (IDENT's plan without its heave block: the 4 m floor refuses it, tests/test_ident_floor.py)
+    commands = {1.0: {"op": "ident", "plan": {"axes": ["surge", "sway", "yaw"]}},
+                4.0: {"op": "ident_stop"}, 12.0: {"op": "stop"},
                 13.0: {"op": "arm"}, 14.0: {"op": "disarm"}, 15.0: {"op": "arm"}}
     assert eng.command({"op": "arm"})["ok"]
 
