@@ -123,6 +123,9 @@ def test_a_stuck_surge_in_the_tank_goes_to_and_fro_clear_of_every_wall(flights, 
     assert all(f"kept within {EVADE_RUN_M:g} m" in txt for _, _, txt in r["turns"])
     assert not r["outranked"], r["outranked"]
     assert r["armed"] and not [m for m in r["modes"] if m[1] == "FAILSAFE"], r["modes"]
+    # another wall's fixes, refused, no longer feed the consistency monitor (session 19: 3
+    # spurious "estimator inconsistent" warnings a flight)
+    assert not [a for a in r["alerts"] if "estimator inconsistent" in a[2]], r["alerts"]
 
 
 def test_stuck_ahead_in_the_tank_the_side_wall_ahead_turns_the_run_back(flights):

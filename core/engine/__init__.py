@@ -551,9 +551,12 @@ class Engine(ModeLadder, ControlLaws, Perception, LostWall, Evasion, Ident, Watc
         scanning sonar's sweep, ``fr`` None): the
         wall's situation read from it, CORNER entered, the estimate restarted on it (``apply``;
         a sweep read for its situation only: False), counted and recorded."""
-        self._watch_consistency(fix)
+        judged = fix
         if self.mode_state.evasion is not None:   # (another wall's fix: core.engine.evasion)
-            fix = self._evasion_fix(fix)
+            judged = self._evasion_fix(fix)
+        if judged is fix:   # (refused as another wall's, its NIS says nothing of this one's)
+            self._watch_consistency(fix)
+        fix = judged
         if apply and not fix.accepted:   # (the sonar may outrank the estimate: ModeLadder)
             fix = self._sonar_outranks(fix)
         dcfg = self.detector.config
