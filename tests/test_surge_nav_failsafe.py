@@ -48,12 +48,15 @@ kind = "{kind}"
 start_s = {start}
 duration_s = {duration}
 """
-#: name: (current m/s, the navigation fault, its start and duration s, the flight's s)
+#: name: (current m/s, the navigation fault, its start and duration s, the flight's s, x_d
+#: set at 20 s: 4 m backs off full astern, X stuck astern; 1.8 m closes, X stuck ahead, the
+#: evasion found at 25.6 s, not yet holding at the fault)
 FLIGHTS = {
-    "gyro invalid, 0.1 m/s": (0.1, "gyro_invalid", 30.0, 30.0, 70.0),
-    "gyro invalid, calm": (0.0, "gyro_invalid", 30.0, 30.0, 60.0),
-    "DVL lock lost, 0.1 m/s": (0.1, "dvl_lock_loss", 30.0, 30.0, 70.0),
-    "sonar blackout, 0.1 m/s": (0.1, "sonar_blackout", 30.0, 8.0, 60.0),
+    "gyro invalid, 0.1 m/s": (0.1, "gyro_invalid", 30.0, 30.0, 70.0, 4.0),
+    "gyro invalid, calm": (0.0, "gyro_invalid", 30.0, 30.0, 60.0, 4.0),
+    "DVL lock lost, 0.1 m/s": (0.1, "dvl_lock_loss", 30.0, 30.0, 70.0, 4.0),
+    "sonar blackout, 0.1 m/s": (0.1, "sonar_blackout", 30.0, 8.0, 60.0, 4.0),
+    "stuck ahead, gyro invalid early, calm": (0.0, "gyro_invalid", 26.14, 30.0, 60.0, 1.8),
 }
 def _set_x_d(x_d: float) -> tuple:
     return ((20.0, {"op": "set", "key": "x_d", "value": x_d}),)
@@ -61,10 +64,10 @@ def _set_x_d(x_d: float) -> tuple:
 
 def _flight(key: tuple) -> dict:
     name, how = key
-    speed, kind, start, duration, flown = FLIGHTS[name]
+    speed, kind, start, duration, flown, x_d = FLIGHTS[name]
     text = (PAPER_CALM + STUCK + (CURRENT.format(speed=speed) if speed else "")
             + FAULT.format(kind=kind, start=start, duration=duration))
-    r = fly_scored(text, flown, how, _set_x_d(4.0))
+    r = fly_scored(text, flown, how, _set_x_d(x_d))
     eng = r.pop("engine")
     r["evasion"] = eng.mode_state.evasion
     r["armed"] = bool(eng.link.armed)
@@ -119,6 +122,26 @@ def test_the_dvl_lost_during_an_evasion_its_run_is_dead_reckoned_at_the_speed_it
     t, x = r["t"], r["x"]
     during = t > t_fs
     assert 3.0 < x[during].min() and x[during].max() < 7.0, (x[during].min(), x[during].max())
+
+
+def test_stuck_ahead_the_failsafe_begins_the_hold_and_rides_out_the_turns_blind_spell(flights):
+    """The gyro lost 0.5 s into a stuck-ahead evasion, before its hold: the FAILSAFE's ladder
+    never reaches the evasion stage, whose row begins the hold (``Evasion._hold_rows_in_failsafe``
+    judges it), and each turn back faces away from the wall for 3-5 s, past the sonar's 3 s
+    (``Evasion._evasion_turning_blind``): before, the evasion ended there and the stuck thrust
+    drove the zero-thrust vehicle onto the wall, 26 contacts (main: 0 here, 28 with the
+    fault 1 s later)."""
+    r = flights[("stuck ahead, gyro invalid early, calm", "stretch")]
+    assert r["contacts"] == 0, r["contacts"]
+    t_fs, _, why = _failsafe(r)
+    assert 27.0 < t_fs < 27.3 and "the surge evasion goes on" in why, (t_fs, why)
+    assert "full sway off the wall" in why, why   # (not yet holding)
+    holds = [a for a in r["alerts"] if a[2].startswith("FAILSAFE: surge not responding for")]
+    assert len(holds) == 1 and holds[0][1] == "alarm" and holds[0][0] > t_fs, holds
+    assert not r["sonar lost"] and r["evasion"] is not None, r["sonar lost"]
+    assert len([a for a in r["turns"] if a[0] > holds[0][0]]) >= 2, r["turns"]
+    t, x = r["t"], r["x"]
+    assert x[t > t_fs].min() > 0.9, x[t > t_fs].min()
 
 
 def test_the_sonars_own_loss_still_ends_the_evasion(flights):

@@ -95,6 +95,10 @@ ATT_OFF_LEARN = 0.05
 #: its disagreement (2 Hz: ~2.5 s to follow; the fixes' 1 deg of noise averaged)
 ATT_OFF_GAIN = 0.2
 _TWO_PI = 2.0 * math.pi
+#: ... stuck ahead, the sonar's silence allowed this long beyond ``lost_wall_timeout_s``
+#: before it ends the evasion flown on in a FAILSAFE, s (a turn back faces away from the wall
+#: for 3-5 s: :meth:`Evasion._evasion_turning_blind`)
+EVADE_TURN_BLIND_S = 5.0
 #: stuck ahead (the run nose first), another wall's fix this near turns the run back, m
 #: (:meth:`Evasion._wall_ahead`: ~0.45 m/s with 16 N stuck stops within ~1 m of the turn)
 EVADE_AHEAD_M = 3.0
@@ -317,7 +321,41 @@ class Evasion:
             self._alert("info", f"surge responding again: {self.surge_monitor.summary()}: {why} "
                                 f"keep-clear holds off the wall with eqs. 7-8")
             return self._keep_clear_on_sonar(est)
+        self._hold_rows_in_failsafe(est)
         return self._evade_control(est)
+
+    def _evasion_turning_blind(self, s: Situation) -> bool:
+        """A surge evasion stuck ahead flown on in a FAILSAFE (:meth:`_evade_in_failsafe`)
+        whose sonar has been silent longer than ``lost_wall_timeout_s`` but not by
+        :data:`EVADE_TURN_BLIND_S` more, the estimate's x and psi finite: its turns back pass
+        facing away from the wall (:meth:`_run_bounded`, :meth:`_wall_ahead`), the fan off it
+        for 3-5 s by design, and the sonar's timeout alone ended the evasion there, the stuck
+        thrust then driving the zero-thrust vehicle onto the wall (paper-calm, x_d 1.8, X
+        stuck ahead, the gyro invalid 0.5 s into the evasion: 26 contacts). The heading is
+        the gyro's or the attitude's (:meth:`_heading_without_gyro`) meanwhile; the
+        evasion's own heading and sway need no fix (an evasion outside a FAILSAFE flies on
+        through the sonar's silence)."""
+        ev, est, age = self.mode_state.evasion, s.est, s.fix_age
+        return (ev is not None and ev.force_N >= 0.0 and math.isfinite(est.x)
+                and math.isfinite(est.psi)
+                and age <= self.config.lost_wall_timeout_s + EVADE_TURN_BLIND_S)
+
+    def _hold_rows_in_failsafe(self, est: Estimate) -> None:
+        """The evasion stage's hold rows, which the FAILSAFE's ladder does not reach (it ends at
+        the latched stage), judged for an evasion flown on in it (:meth:`_evade_in_failsafe`):
+        clear of the wall, the hold begins (:func:`evasion_holds_clear`, :func:`hold_clear`:
+        its sway by the distance, its run along the wall bounded); holding and nearing the
+        wall, the alarm (:func:`evasion_hold_nearing`, :func:`note_hold_nearing`). Each an
+        alarm "FAILSAFE: <the row's reason>" (the mode stays FAILSAFE). Without them an
+        evasion not yet holding when the fault came ran on along the wall unbounded (the
+        tank, X stuck ahead, the gyro invalid 2 s into the evasion: into the side wall)."""
+        s = Situation(self, self.t, est)
+        for row, act in ((evasion_holds_clear, hold_clear),
+                         (evasion_hold_nearing, note_hold_nearing)):
+            why = row(self, s)
+            if why is not None:
+                self._alert("alarm", f"FAILSAFE: {why}")
+                act(self, s)
 
     def _evading_on_sonar_words(self, s: Situation) -> str:
         """The words of a navigation FAILSAFE's reason when a surge evasion under way goes on

@@ -292,11 +292,12 @@ def latch_failsafe(e, s: Situation) -> None:
 @guard
 def sonar_gone_too(e, s: Situation) -> str | None:
     """Keeping clear of the wall on the sonar, and the sonar can no longer (no fix accepted
-    for ``lost_wall_timeout_s``): zero thrust."""
+    for ``lost_wall_timeout_s``; a surge evasion stuck ahead flown on, that and the blind spell
+    of its turns back, ``Evasion._evasion_turning_blind``): zero thrust."""
     if e.mode_state.failsafe.keep_clear != ON_SONAR:
         return None
     why = e._sonar_cannot_keep_clear(s)
-    if why is None:
+    if why is None or e._evasion_turning_blind(s):
         return None
     problem = s.problem
     over = "; the surge evasion over" if e.mode_state.evasion is not None else ""
