@@ -331,14 +331,18 @@ class Evasion:
         facing away from the wall (:meth:`_run_bounded`, :meth:`_wall_ahead`), the fan off it
         for 3-5 s by design, and the sonar's timeout alone ended the evasion there, the stuck
         thrust then driving the zero-thrust vehicle onto the wall (paper-calm, x_d 1.8, X
-        stuck ahead, the gyro invalid 0.5 s into the evasion: 26 contacts). The heading is
-        the gyro's or the attitude's (:meth:`_heading_without_gyro`) meanwhile; the
+        stuck ahead, the gyro invalid 0.5 s into the evasion: 26 contacts). Only while the
+        heading is known, the gyro fresh or the attitude (:meth:`_heading_without_gyro`): the
         evasion's own heading and sway need no fix (an evasion outside a FAILSAFE flies on
         through the sonar's silence)."""
         ev, est, age = self.mode_state.evasion, s.est, s.fix_age
-        return (ev is not None and ev.force_N >= 0.0 and math.isfinite(est.x)
+        if not (ev is not None and ev.force_N >= 0.0 and math.isfinite(est.x)
                 and math.isfinite(est.psi)
-                and age <= self.config.lost_wall_timeout_s + EVADE_TURN_BLIND_S)
+                and age <= self.config.lost_wall_timeout_s + EVADE_TURN_BLIND_S):
+            return False
+        att = self.fusion._att   # (a heading meanwhile: the gyro's, or the attitude's)
+        return gyro_fresh(self.fusion, s.t) or (
+            att is not None and math.isfinite(att.psi) and s.t - att.t <= ATT_FRESH_S)
 
     def _hold_rows_in_failsafe(self, est: Estimate) -> None:
         """The evasion stage's hold rows, which the FAILSAFE's ladder does not reach (it ends at
