@@ -24,7 +24,11 @@ during an evasion a fix of another wall is refused (:meth:`Evasion._evasion_fix`
 turns the run back within :data:`EVADE_RUN_M` of where it began (:meth:`Evasion._run_bounded`);
 the heading found on the frozen integrator's word is raised to its bound on the live evidence of
 closing (:meth:`Evasion._heading_live`); a link fault's keep-clear flies the evasion on
-(core.engine.ladder ``keep_clear_through_link_fault``).
+(core.engine.ladder ``keep_clear_through_link_fault``), and so does a navigation FAILSAFE's
+(core.engine.watchdog ``latch_failsafe``, session 20: dropped, 129 contacts with the gyro
+invalid in 0.1 m/s), without the gyro on the autopilot's attitude yaw
+(:meth:`Evasion._heading_without_gyro`), without the DVL its run dead-reckoned at the speed it
+had (:meth:`Evasion._run_bounded`).
 """
 from __future__ import annotations
 
@@ -351,8 +355,9 @@ class Evasion:
         its sway by the distance, its run along the wall bounded); holding and nearing the
         wall, the alarm (:func:`evasion_hold_nearing`, :func:`note_hold_nearing`). Each an
         alarm "FAILSAFE: <the row's reason>" (the mode stays FAILSAFE). Without them an
-        evasion not yet holding when the fault came ran on along the wall unbounded (the
-        tank, X stuck ahead, the gyro invalid 2 s into the evasion: into the side wall)."""
+        evasion not yet holding when the fault came never held, its run along the wall
+        unbounded (paper-calm, x_d 1.8, X stuck ahead, the gyro invalid 0.5 s into the
+        evasion: the hold now begins at 30.9 s, as without the fault)."""
         s = Situation(self, self.t, est)
         for row, act in ((evasion_holds_clear, hold_clear),
                          (evasion_hold_nearing, note_hold_nearing)):
