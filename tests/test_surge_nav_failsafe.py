@@ -25,23 +25,8 @@ import pytest
 
 from flights import assert_same_flights, fly_scored
 from sim.scenario import PAPER_CALM
+from test_surge_tank import CURRENT, STUCK, _set_x_d   # (the stuck surge's flights, one home)
 
-STUCK = """
-[[faults]]
-kind = "thruster"
-axis = "X"
-mode = "stuck"
-start_s = 21.0
-duration_s = 120.0
-"""
-CURRENT = """
-[[faults]]
-kind = "current_surge"
-speed_mps = {speed}
-direction_deg = 0.0
-start_s = 22.0
-duration_s = 120.0
-"""
 FAULT = """
 [[faults]]
 kind = "{kind}"
@@ -58,14 +43,12 @@ FLIGHTS = {
     "sonar blackout, 0.1 m/s": (0.1, "sonar_blackout", 30.0, 8.0, 60.0, 4.0),
     "stuck ahead, gyro invalid early, calm": (0.0, "gyro_invalid", 26.14, 30.0, 60.0, 1.8),
 }
-def _set_x_d(x_d: float) -> tuple:
-    return ((20.0, {"op": "set", "key": "x_d", "value": x_d}),)
 
 
 def _flight(key: tuple) -> dict:
     name, how = key
     speed, kind, start, duration, flown, x_d = FLIGHTS[name]
-    text = (PAPER_CALM + STUCK + (CURRENT.format(speed=speed) if speed else "")
+    text = (PAPER_CALM + STUCK + (CURRENT.format(speed=speed, direction=0.0) if speed else "")
             + FAULT.format(kind=kind, start=start, duration=duration))
     r = fly_scored(text, flown, how, _set_x_d(x_d))
     eng = r.pop("engine")
