@@ -437,6 +437,20 @@ def assert_same_flights(tick: dict, stretched: dict) -> None:
     np.testing.assert_array_equal(stretched["tau"], tick["tau"])
 
 
+class Flights(dict):
+    """Flights by key, ``fly(key)`` each, flown in this process when a test first asks for it
+    (a module-scoped fixture's: the tests of one flight share it; CI asks for the stretches
+    only)."""
+
+    def __init__(self, fly: Callable) -> None:
+        super().__init__()
+        self._fly = fly
+
+    def __missing__(self, key):
+        self[key] = self._fly(key)
+        return self[key]
+
+
 class FlightPairs(dict):
     """Flights by ``(name, "tick" / "stretch")``, ``fly((name, how))`` each (a module-level
     function: it runs in a worker process), the pair of a name flown in two processes when a

@@ -23,7 +23,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from flights import assert_same_flights, fly_scored
+from flights import Flights, assert_same_flights, fly_scored
 from sim.scenario import PAPER_CALM
 from test_surge_tank import CURRENT, STUCK, _set_x_d   # (the stuck surge's flights, one home)
 
@@ -59,15 +59,9 @@ def _flight(key: tuple) -> dict:
     return r
 
 
-class _Flights(dict):
-    def __missing__(self, key):
-        self[key] = _flight(key)
-        return self[key]
-
-
 @pytest.fixture(scope="module")
 def flights():
-    return _Flights()
+    return Flights(_flight)
 
 
 def _failsafe(r: dict) -> tuple:

@@ -28,7 +28,7 @@ import numpy as np
 import pytest
 
 from core.engine.evasion import EVADE_RUN_M
-from flights import assert_same_flights, fly_scored
+from flights import Flights, assert_same_flights, fly_scored
 from sim.scenario import PAPER_CALM, TANK_CIRCUIT
 from test_surge_failsafe_current import STUCK_IN_CURRENT
 
@@ -95,18 +95,9 @@ def _flight(task: tuple) -> dict:
     return r
 
 
-class _Flights(dict):
-    """Flights by ``(name, how)``, each flown in this process when a test first asks for it
-    (CI asks for the stretches only)."""
-
-    def __missing__(self, key):
-        self[key] = _flight(key)
-        return self[key]
-
-
 @pytest.fixture(scope="module")
 def flights():
-    return _Flights()
+    return Flights(_flight)
 
 
 @pytest.mark.parametrize("name", [n for n in FLIGHTS if n.startswith("tank, ") and "ahead" not in n])
