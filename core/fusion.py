@@ -1880,6 +1880,13 @@ class WallEstimator:
                 f"psi from the sonar's fixes alone, until {GYRO_RETAKE_FIXES} fixes in a row "
                 f"over a turn agree with it again or the next arm")
 
+    def gyro_sample_age(self, t: float) -> float:
+        """Time since the last gyro sample taken, at ``t`` s (``inf`` before any): a sample
+        refused by the intake's bounds does not count; a verdict's refusal is
+        :attr:`gyro_contradicted_t`'s (core.engine.evasion ``gyro_fresh`` reads both)."""
+        st = self._st
+        return t - float(st[_GYRO_T]) if st[_HAS_GYRO] != 0.0 else math.inf
+
     @property
     def gyro_contradicted_t(self) -> float | None:
         """The capture time, s, of the fix on which the sonar's word refused the gyro

@@ -40,7 +40,7 @@ import numpy as np
 from core.actuator_monitor import EVENTS, surge_step_sonar
 from core.control import EVADE_HEADING_DEG, evasion_control, evasion_heading, saturate
 from core.fossen import terminal_speed, wrap
-from core.fusion import _GY_AGAINST_T, _GYRO_T, _HAS_GYRO, Estimate, distance_rate
+from core.fusion import Estimate, distance_rate
 from core.engine.config import DVL_FRESH_S, EVADE_SIDE_DEG, TOO_NEAR_HYSTERESIS_M
 from core.engine.ladder import contradicts
 from core.engine.machine import (TICK_LOOKS, Calm, EvasionState, Situation,
@@ -113,9 +113,7 @@ def gyro_fresh(fu, t: float) -> bool:
     :data:`EVADE_GYRO_FRESH_S`, the sonar's or the attitude's verdict not refusing the gyro
     (beyond it ``core.fusion.dead_reckoning_inputs`` holds the last sample's rate for
     ``gyro_timeout_s``, then 0)."""
-    st = fu._st
-    return (st[_GY_AGAINST_T] == 0.0 and st[_HAS_GYRO] != 0.0
-            and t - st[_GYRO_T] <= EVADE_GYRO_FRESH_S)
+    return fu.gyro_contradicted_t is None and fu.gyro_sample_age(t) <= EVADE_GYRO_FRESH_S
 
 
 def sonar_disagrees(e, s: Situation) -> str | None:
